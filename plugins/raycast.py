@@ -1,0 +1,172 @@
+"""The ``raycast`` integrator plugin: XML properties in, typed options out.
+
+No numerics live here; see :mod:`rcq.render`.
+"""
+
+from __future__ import annotations
+
+import mitsuba as mi
+
+from rcq.errors import OptionError
+from rcq.optics import transfer
+from rcq.render.integrate import VolumeRenderer
+from rcq.render.options import RaycastOptions
+
+DOC = r"""
+Emission-absorption ray casting through a scene's grid volume (rcq).
+
+The scene's volume is declared as for ``volpath``: a shape with a ``null``
+BSDF whose ``interior`` is a ``heterogeneous`` medium with a ``gridvolume``
+``sigma_t``. Switching the integrator's type between ``raycast`` and
+``volpath`` renders the same scene both ways. Other shapes are not drawn;
+the environment emitter is seen through the volume.
+
+.. pluginparameters::
+
+ * - order
+   - |string|
+   - Classification order: ``post`` resamples the data, then classifies
+     (Default: ``post``)
+ * - samples_per_voxel
+   - |float|
+   - f, uniform samples per voxel length h (the smallest voxel edge), from
+     0.5 to 64 (Default: 2)
+ * - termination
+   - |float|
+   - Early ray termination below this remaining transmittance, in [0, 1);
+     0 switches it off (Default: 0.001)
+ * - tf
+   - |string|
+   - Transfer function: ``none`` (physical mode: opacity from sigma_t and
+     the medium's scale, no emission), ``linear`` (uses ``tf_points``),
+     ``window`` (uses ``tf_lo``, ``tf_hi``, ``tf_color``, ``tf_alpha``,
+     ``tf_outside_color``), or the name of a JSON file (relative to the
+     scene file) (Default: ``none``)
+ * - tf_points
+   - |string|
+   - ``"v r g b a; v r g b a; ..."``: control points of a linear TF, values
+     strictly increasing, colours and opacities (per voxel length) in [0, 1]
+ * - tf_lo, tf_hi
+   - |float|
+   - The window ``[lo, hi]`` of a ``window`` TF
+ * - tf_color, tf_outside_color
+   - |rgb| or |string|
+   - Colour inside the window (Default: 1 1 1) and outside it, where the
+     opacity is 0 (Default: 0 0 0)
+ * - tf_alpha
+   - |float|
+   - Opacity per voxel length inside the window (Default: 1)
+"""
+
+KNOWN = {
+    "order", "samples_per_voxel", "termination", "tf", "tf_points", "tf_lo", "tf_hi",
+    "tf_color", "tf_alpha", "tf_outside_color",
+}
+
+
+def _color(props, name, default):
+    if name not in props:
+        return default
+    value = props.get(name)
+    if isinstance(value, str):
+        try:
+            return [float(x) for x in value.replace(",", " ").split()]
+        except ValueError:
+            raise OptionError(f"raycast: '{name}' must be three numbers (got {value!r})") from None
+    try:
+        return [float(x) for x in value]
+    except TypeError:
+        return [float(value)] * 3
+
+
+def _float(props, name, default=None):
+    if name not in props:
+        if default is None:
+            raise OptionError(f"raycast: a 'window' TF needs '{name}'")
+        return default
+    value = props.get(name)
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise OptionError(f"raycast: '{name}' must be a number (got {value!r})") from None
+
+
+def transfer_function_from_props(props):
+    """Build the TF named by the ``tf*`` properties (None: physical mode)."""
+    kind = str(props.get("tf", "none"))
+    if kind == "none":
+        for key in ("tf_points", "tf_lo", "tf_hi"):
+            if key in props:
+                raise OptionError(f"raycast: '{key}' is given but 'tf' is 'none'; set tf='linear' or 'window'")
+        return None
+    if kind == "linear":
+        if "tf_points" not in props:
+            raise OptionError("raycast: tf='linear' needs 'tf_points' (\"v r g b a; ...\")")
+        return transfer.LinearTF(transfer.parse_points(props.get("tf_points")))
+    if kind == "window":
+        return transfer.WindowTF(
+            _float(props, "tf_lo"),
+            _float(props, "tf_hi"),
+            color=_color(props, "tf_color", [1.0, 1.0, 1.0]),
+            alpha=_float(props, "tf_alpha", 1.0),
+            outside_color=_color(props, "tf_outside_color", [0.0, 0.0, 0.0]),
+        )
+    if kind.endswith(".json"):
+        return transfer.load(str(mi.file_resolver().resolve(kind)))
+    raise OptionError(
+        f"raycast: 'tf' must be one of 'none', 'linear', 'window' or a .json file (got {kind!r})"
+    )
+
+
+def options_from_props(props) -> RaycastOptions:
+    unknown = sorted(set(props.keys()) - KNOWN)
+    if unknown:
+        raise OptionError(
+            f"raycast: unknown option(s) {', '.join(map(repr, unknown))}; known: {', '.join(sorted(KNOWN))}"
+        )
+    return RaycastOptions(
+        order=props.get("order", "post"),
+        samples_per_voxel=props.get("samples_per_voxel", 2.0),
+        termination=props.get("termination", 1e-3),
+        tf=transfer_function_from_props(props),
+    )
+
+
+_CLASSES: dict = {}
+
+
+def integrator_class():
+    """The integrator class for the current variant (one per variant)."""
+    variant = mi.variant()
+    if variant not in _CLASSES:
+
+        class RaycastIntegrator(mi.SamplingIntegrator):
+            __doc__ = DOC
+
+            def __init__(self, props):
+                super().__init__(props)
+                self.renderer = VolumeRenderer(options_from_props(props))
+
+            @property
+            def options(self) -> RaycastOptions:
+                return self.renderer.options
+
+            def set_options(self, **changes) -> None:
+                """Change options from Python, e.g. ``set_options(samples_per_voxel=8)``."""
+                self.renderer.set_options(**changes)
+
+            def sample(self, scene, sampler, ray, medium=None, active=True):
+                return self.renderer.sample(scene, ray, active), mi.Bool(active), []
+
+            def aov_names(self):
+                return []
+
+            def to_string(self):
+                return f"RaycastIntegrator[{self.renderer.options}]"
+
+        _CLASSES[variant] = RaycastIntegrator
+    return _CLASSES[variant]
+
+
+def create(props):
+    return integrator_class()(props)

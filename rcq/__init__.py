@@ -1,0 +1,29 @@
+"""rcq: volume ray casting for Mitsuba 3, after Bitter's HPL-96-130.
+
+``import rcq`` finds a usable libLLVM for Dr.Jit (see :mod:`rcq.backend`),
+then registers the ``raycast`` integrator for the current Mitsuba variant and
+again after every later ``mi.set_variant``.
+"""
+
+from . import backend as _backend
+
+_backend.configure_llvm()
+
+import mitsuba as _mi  # noqa: E402  (must follow configure_llvm)
+
+from .errors import BackendError, OptionError, RcqError, SceneError  # noqa: E402
+from .registry import register  # noqa: E402
+
+__version__ = "0.1.0"
+
+register()
+
+__all__ = ["BackendError", "OptionError", "RcqError", "SceneError", "register", "set_variant"]
+
+
+def set_variant(variant: str | None = None) -> str:
+    """Select a JIT Mitsuba variant (default ``llvm_ad_rgb``) with clear errors."""
+    return _backend.set_variant(variant)
+
+
+del _mi

@@ -1,0 +1,167 @@
+"""Finding a usable libLLVM for Dr.Jit and choosing a Mitsuba variant.
+
+Dr.Jit's LLVM backend (the ``llvm_*`` variants) loads ``libLLVM`` at run
+time. Version 14 is refused by Dr.Jit with a misleading "could not be found"
+message, and version 15 loads but *aborts the process* on the first kernel
+that uses float min/max. Nothing after an abort can be caught, so this
+module picks the library itself, before Dr.Jit looks:
+
+* ``DRJIT_LIBLLVM_PATH`` set by the user is checked (the file exists, its
+  version is 17 or newer where the file name tells it);
+* otherwise the usual library folders are searched and the newest libLLVM of
+  version 17 or newer is exported as ``DRJIT_LIBLLVM_PATH``;
+* when none is usable, choosing an ``llvm_*`` variant raises
+  :class:`BackendError` with the command that fixes it.
+
+This module must not import drjit or mitsuba at module level: the variable
+has to be set before Dr.Jit initialises its LLVM backend.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+
+from .errors import BackendError
+
+#: Oldest libLLVM version known not to abort Dr.Jit 1.5 (15 aborts, 16 is
+#: untested, 19 is verified).
+MIN_LLVM_VERSION = 17
+
+SEARCH_GLOBS = (
+    "/usr/lib/x86_64-linux-gnu/libLLVM*.so*",
+    "/usr/lib/aarch64-linux-gnu/libLLVM*.so*",
+    "/usr/lib/llvm-*/lib/libLLVM*.so*",
+    "/usr/lib64/libLLVM*.so*",
+    "/usr/local/lib/libLLVM*.so*",
+    "/opt/homebrew/opt/llvm/lib/libLLVM*.dylib",
+)
+
+FIX_HINT = (
+    "Dr.Jit's CPU backend needs libLLVM {min} or newer (19 is verified). "
+    "On Debian/Ubuntu: `apt-get install libllvm19`, then set "
+    "DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 (or let rcq find it). "
+    "Alternatively use a CUDA variant (--variant cuda_ad_rgb) on a machine with an NVIDIA GPU."
+).format(min=MIN_LLVM_VERSION)
+
+_VERSION_RE = re.compile(r"libLLVM(?:[-.](?:so\.)?)?(\d+)")
+
+
+def llvm_version_of(path: str) -> int | None:
+    """The major version of a libLLVM file, read from its (resolved) name.
+
+    ``libLLVM-19.so`` -> 19, ``libLLVM.so.19.1`` -> 19, ``libLLVM-14.0.6.so.1``
+    -> 14. Returns None when no name in the symlink chain tells the version.
+    """
+    for name in (os.path.basename(path), os.path.basename(os.path.realpath(path))):
+        m = _VERSION_RE.search(name)
+        if m:
+            return int(m.group(1))
+    return None
+
+
+def find_libllvm(globs: tuple[str, ...] = SEARCH_GLOBS) -> tuple[str | None, list[str]]:
+    """Search for the newest usable libLLVM.
+
+    Returns ``(path, rejected)``: the chosen file (None if none is usable)
+    and a list of ``"file (version N)"`` strings of the files that were
+    found but are too old, for error messages.
+    """
+    best: tuple[int, str] | None = None
+    rejected = []
+    for pattern in globs:
+        for path in sorted(glob.glob(pattern)):
+            if not os.path.isfile(path):
+                continue
+            version = llvm_version_of(path)
+            if version is None:
+                continue
+            if version < MIN_LLVM_VERSION:
+                rejected.append(f"{path} (version {version})")
+                continue
+            if best is None or version > best[0]:
+                best = (version, path)
+    return (best[1] if best else None), rejected
+
+
+_STATE: dict = {"configured": False, "problem": None}
+
+
+def configure_llvm() -> str | None:
+    """Export ``DRJIT_LIBLLVM_PATH`` for Dr.Jit; remember any problem.
+
+    Called once by ``import rcq``. Never raises: the problem (if any) is
+    raised by :func:`check_llvm` when an LLVM variant is requested.
+    Returns the path in use, or None.
+    """
+    _STATE["configured"] = True
+    _STATE["problem"] = None
+    user = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if user:
+        if not os.path.isfile(user):
+            _STATE["problem"] = f"DRJIT_LIBLLVM_PATH={user!r} is not a file. " + FIX_HINT
+            return None
+        version = llvm_version_of(user)
+        if version is not None and version < MIN_LLVM_VERSION:
+            _STATE["problem"] = (
+                f"DRJIT_LIBLLVM_PATH={user!r} is libLLVM {version}, which Dr.Jit cannot use "
+                f"(14 is refused, 15 aborts the process). " + FIX_HINT
+            )
+            # Keep Dr.Jit from loading it and aborting later.
+            os.environ["DRJIT_LIBLLVM_PATH"] = "/nonexistent/rcq-refused-old-libLLVM"
+            return None
+        return user
+    path, rejected = find_libllvm()
+    if path is None:
+        found = "; found only: " + ", ".join(rejected) if rejected else "; found none"
+        _STATE["problem"] = f"No libLLVM {MIN_LLVM_VERSION}+ was found{found}. " + FIX_HINT
+        # Without this, Dr.Jit would glob for libLLVM itself and might load
+        # version 15, which aborts the interpreter on the first kernel.
+        os.environ["DRJIT_LIBLLVM_PATH"] = "/nonexistent/rcq-found-no-usable-libLLVM"
+        return None
+    os.environ["DRJIT_LIBLLVM_PATH"] = path
+    return path
+
+
+def check_llvm() -> None:
+    """Raise :class:`BackendError` when no usable libLLVM was configured."""
+    if not _STATE["configured"]:
+        configure_llvm()
+    if _STATE["problem"]:
+        raise BackendError(_STATE["problem"])
+
+
+DEFAULT_VARIANT = "llvm_ad_rgb"
+SUPPORTED_PREFIXES = ("llvm_", "cuda_")
+
+
+def set_variant(variant: str | None = None) -> str:
+    """Select a Mitsuba variant, with clear errors instead of aborts.
+
+    ``variant`` defaults to ``$RCQ_VARIANT`` or ``llvm_ad_rgb``. Only JIT
+    variants (``llvm_*``, ``cuda_*``) run the ray caster.
+    """
+    import mitsuba as mi
+
+    variant = variant or os.environ.get("RCQ_VARIANT") or DEFAULT_VARIANT
+    if variant not in mi.variants():
+        raise BackendError(
+            f"variant {variant!r} is not in this Mitsuba build; available: "
+            + ", ".join(v for v in mi.variants() if v.startswith(SUPPORTED_PREFIXES))
+        )
+    if not variant.startswith(SUPPORTED_PREFIXES):
+        raise BackendError(
+            f"variant {variant!r} is not a JIT variant; raycast needs llvm_* or cuda_* "
+            f"(e.g. {DEFAULT_VARIANT})"
+        )
+    if variant.startswith("llvm_"):
+        check_llvm()
+    try:
+        mi.set_variant(variant)
+    except Exception as exc:  # Dr.Jit raises ImportError/RuntimeError here
+        hint = FIX_HINT if variant.startswith("llvm_") else (
+            "the CUDA backend needs an NVIDIA GPU and driver; use llvm_ad_rgb on a CPU"
+        )
+        raise BackendError(f"could not start variant {variant!r}: {exc}. {hint}") from exc
+    return variant

@@ -1,0 +1,111 @@
+"""The ``rcq`` command line: ``rcq render|scenes ...``.
+
+The only module that parses command lines. Errors are printed as one line
+``rcq: error: ...`` and give exit status 2; a missing or unusable libLLVM
+says what to install.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+
+def _defines(pairs) -> dict:
+    out = {}
+    for item in pairs or []:
+        if "=" not in item:
+            raise SystemExit(f"rcq: error: -D expects name=value (got {item!r})")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def _friendly(exc: BaseException) -> str:
+    """The most useful line of an error, digging into Mitsuba's wrapped ones."""
+    from .errors import RcqError
+
+    seen = exc
+    while seen is not None:
+        if isinstance(seen, RcqError):
+            return str(seen)
+        seen = seen.__cause__ or seen.__context__
+    text = str(exc)
+    for marker in ("OptionError: ", "SceneError: ", "BackendError: ", "RcqError: "):
+        if marker in text:
+            return text.rsplit(marker, 1)[1].strip().splitlines()[0]
+    return text.strip().splitlines()[-1] if text.strip() else type(exc).__name__
+
+
+def cmd_render(args) -> int:
+    import rcq
+    from rcq import io
+    from rcq.scene import load_scene, render
+
+    rcq.set_variant(args.variant)
+    scene = load_scene(args.scene, **_defines(args.define))
+    t0 = time.perf_counter()
+    img = render(scene, spp=args.spp)
+    seconds = time.perf_counter() - t0
+    out = args.output
+    if not out.lower().endswith(".exr"):
+        raise SystemExit(f"rcq: error: -o must name an .exr file (got {out!r})")
+    io.write_exr(out, img)
+    png = os.path.splitext(out)[0] + ".png"
+    io.write_png(png, img)
+    h, w = img.shape[:2]
+    print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")
+    return 0
+
+
+def cmd_scenes(args) -> int:
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    sys.path.insert(0, here)
+    from scenes import generate
+
+    generate.write_all(args.out or generate.DATA)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rcq", description="Volume ray casting for Mitsuba 3 (rcq).")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("render", help="render a scene to EXR and PNG")
+    r.add_argument("scene", help="Mitsuba XML scene")
+    r.add_argument("-o", "--output", required=True, help="output .exr (a .png is written beside it)")
+    r.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE",
+                   help="fill the scene's <default name=...>, as Mitsuba's -D does")
+    r.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
+    r.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    r.set_defaults(func=cmd_render)
+
+    s = sub.add_parser("scenes", help="write the scenes' volume data (scenes/data)")
+    s.add_argument("--out", default=None, help="output folder")
+    s.set_defaults(func=cmd_scenes)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if getattr(args, "spp", None) is not None and args.spp <= 0:
+        print(f"rcq: error: --spp must be a positive integer (got {args.spp})", file=sys.stderr)
+        return 2
+    try:
+        return args.func(args)
+    except SystemExit:
+        raise
+    except KeyboardInterrupt:
+        print("rcq: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # one clear line instead of a traceback
+        print(f"rcq: error: {_friendly(exc)}", file=sys.stderr)
+        if os.environ.get("RCQ_DEBUG"):
+            raise
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,89 @@
+"""Image files: float32 EXR through OpenEXR and tone-mapped sRGB PNG.
+
+Every write goes to a temporary file in the target folder first and is then
+renamed over the final name, so a crash or a full disk never leaves a
+truncated image under the final name.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from contextlib import contextmanager
+
+import numpy as np
+
+from .errors import RcqError
+
+
+@contextmanager
+def atomic_path(path: str, suffix: str):
+    """Yield a temporary path beside ``path``; rename it over ``path`` on success."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".rcq-", suffix=suffix, dir=folder)
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _as_image(img) -> np.ndarray:
+    arr = np.asarray(img, dtype=np.float32)
+    if arr.ndim == 2:
+        arr = arr[..., None]
+    if arr.ndim != 3 or arr.shape[2] not in (1, 3, 4) or arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise RcqError(f"image must be (H, W), (H, W, 1|3|4) and non-empty (got {arr.shape})")
+    return np.ascontiguousarray(arr)
+
+
+def write_exr(path: str, img) -> None:
+    """Write a float32 EXR (channels Y, RGB or RGBA), atomically."""
+    import OpenEXR
+
+    arr = _as_image(img)
+    name = {1: "Y", 3: "RGB", 4: "RGBA"}[arr.shape[2]]
+    data = arr[..., 0] if name == "Y" else arr
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with atomic_path(path, ".exr") as tmp:
+        with OpenEXR.File(header, {name: data}) as f:
+            f.write(tmp)
+
+
+def read_exr(path: str) -> np.ndarray:
+    """Read an EXR written by :func:`write_exr` (or Mitsuba) as float32 (H, W, C)."""
+    import OpenEXR
+
+    if not os.path.isfile(path):
+        raise RcqError(f"image file {path!r} does not exist")
+    with OpenEXR.File(path) as f:
+        ch = f.channels()
+        for name in ("RGBA", "RGB", "Y"):
+            if name in ch:
+                px = np.asarray(ch[name].pixels, dtype=np.float32)
+                return px[..., None] if px.ndim == 2 else px
+        if {"R", "G", "B"} <= set(ch):
+            return np.stack([np.asarray(ch[c].pixels, dtype=np.float32) for c in "RGB"], axis=-1)
+    raise RcqError(f"image file {path!r} has no Y/RGB/RGBA channels")
+
+
+def srgb8(img, exposure: float = 0.0) -> np.ndarray:
+    """Linear radiance -> 8-bit sRGB (clipped), as uint8 (H, W, 3)."""
+    arr = _as_image(img)[..., :3] * (2.0**exposure)
+    if arr.shape[2] == 1:
+        arr = np.repeat(arr, 3, axis=2)
+    arr = np.nan_to_num(np.clip(arr, 0.0, 1.0))
+    srgb = np.where(arr <= 0.0031308, 12.92 * arr, 1.055 * np.power(arr, 1 / 2.4) - 0.055)
+    return np.round(srgb * 255.0).astype(np.uint8)
+
+
+def write_png(path: str, img, *, exposure: float = 0.0, already_8bit: bool = False) -> None:
+    """Write a PNG: linear float images are tone mapped to sRGB first."""
+    import matplotlib.image as mpimg
+
+    arr = np.asarray(img) if already_8bit else srgb8(img, exposure)
+    with atomic_path(path, ".png") as tmp:
+        mpimg.imsave(tmp, arr, format="png")

@@ -1,0 +1,113 @@
+r"""Opacity, optical depth and the opacity correction for the step length.
+
+A sample of opacity :math:`\alpha` defined over one voxel length :math:`h`
+stands for a piece of homogeneous material of optical depth
+:math:`\tau_h = -\ln(1-\alpha)`. Over a segment of length :math:`\ell` the
+optical depth is :math:`\tau = \tau_h\,\ell/h` and the opacity
+
+.. math::
+
+    \alpha' = 1 - (1-\alpha)^{\ell/h} = -\operatorname{expm1}(\operatorname{log1p}(-\alpha)\,\ell/h),
+
+which for uniform steps :math:`\ell = h/f` is Bentum's correction
+:math:`\alpha' = 1 - \sqrt[f]{1-\alpha}` (report, section 3.3).
+
+Float32 has neither ``log1p`` nor ``expm1`` in Dr.Jit 1.5, and the naive
+``1 - a`` rounds ``a = 1e-9`` to exactly 1. Both functions are therefore
+evaluated piecewise: a Taylor polynomial below a switch-over point, where the
+naive formula loses digits, and the library ``log``/``exp`` above it, where
+it does not. The switch-over points and the degrees are chosen so that the
+truncation error of the polynomial is below float32 rounding (derivations
+beside each function). Each function has a float64 NumPy twin (``*_ref``).
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import numpy as np
+
+#: Below this opacity, log(1 - a) uses its Taylor series.
+LOG1P_SWITCH = 0.0625
+#: Below this optical depth, 1 - exp(-tau) uses its Taylor series.
+EXPM1_SWITCH = 0.0625
+#: Optical depths are clamped here: exp(-TAU_MAX) is 0 in float32 and the
+#: compensated sums stay finite (no inf - inf = NaN).
+TAU_MAX = 1.0e6
+
+
+def neg_log1m(a):
+    r"""Optical depth of an opacity: :math:`-\ln(1-a)` for a in [0, 1].
+
+    For :math:`a < 1/16` the series :math:`\sum_{k=1}^{7} a^k/k` is used. Its
+    truncation error is below :math:`a^8/8 \cdot 1/(1-a) < a \cdot
+    (1/16)^7/7.5 \approx 5\cdot10^{-10} a`, far below float32's
+    :math:`6\cdot10^{-8}` relative rounding. Above, ``1 - a`` loses at most
+    :math:`2^{-25}` absolutely, i.e. :math:`<2^{-25}/(a(1-a))` relatively
+    in the logarithm: :math:`\le 5\cdot10^{-7}` at the switch-over, and
+    ``1 - a`` is exact for :math:`a \ge 1/2` (Sterbenz). a = 1 gives
+    ``TAU_MAX`` rather than infinity.
+    """
+    a = dr.clip(a, 0.0, 1.0)
+    # Horner form of a*(1 + a/2 + a^2/3 + ... + a^6/7)
+    p = dr.fma(a, 1.0 / 7.0, 1.0 / 6.0)
+    p = dr.fma(a, p, 1.0 / 5.0)
+    p = dr.fma(a, p, 1.0 / 4.0)
+    p = dr.fma(a, p, 1.0 / 3.0)
+    p = dr.fma(a, p, 1.0 / 2.0)
+    p = dr.fma(a, p, 1.0)
+    series = a * p
+    direct = -dr.log(dr.maximum(1.0 - a, 1e-38))
+    return dr.minimum(dr.select(a < LOG1P_SWITCH, series, direct), TAU_MAX)
+
+
+def one_minus_exp(tau):
+    r"""Opacity of an optical depth: :math:`1 - e^{-\tau}` for tau >= 0.
+
+    For :math:`\tau < 1/16` the series :math:`\sum_{k=1}^{6}
+    (-1)^{k+1}\tau^k/k!` is used: the first omitted term bounds its error,
+    :math:`\tau^7/7! < \tau\,(1/16)^6/5040 \approx 1.2\cdot10^{-11}\tau`.
+    Above, :math:`e^{-\tau} \le 0.94` carries an absolute rounding error of
+    about :math:`6\cdot10^{-8}`, relatively :math:`\le 10^{-6}` of the
+    result at the switch-over and less beyond it.
+    """
+    t = dr.maximum(tau, 0.0)
+    # Horner form of t*(1 - t/2 + t^2/6 - t^3/24 + t^4/120 - t^5/720)
+    p = dr.fma(t, -1.0 / 720.0, 1.0 / 120.0)
+    p = dr.fma(t, p, -1.0 / 24.0)
+    p = dr.fma(t, p, 1.0 / 6.0)
+    p = dr.fma(t, p, -1.0 / 2.0)
+    p = dr.fma(t, p, 1.0)
+    series = t * p
+    direct = 1.0 - dr.exp(-t)
+    return dr.select(t < EXPM1_SWITCH, series, direct)
+
+
+def correct_opacity(alpha, f):
+    r"""Bentum's opacity correction :math:`1 - (1-\alpha)^{1/f}` (section 3.3).
+
+    ``f`` is the number of samples per voxel length (any positive value,
+    float or Dr.Jit array). Accurate from :math:`\alpha = 10^{-9}` to
+    :math:`1 - 10^{-7}` (see :func:`neg_log1m`, :func:`one_minus_exp`).
+    """
+    return one_minus_exp(neg_log1m(alpha) / f)
+
+
+# --------------------------------------------------------------------------
+# float64 NumPy twins
+
+
+def neg_log1m_ref(a):
+    """float64 twin of :func:`neg_log1m`."""
+    a = np.clip(np.asarray(a, dtype=np.float64), 0.0, 1.0)
+    with np.errstate(divide="ignore"):
+        return np.minimum(-np.log1p(-a), TAU_MAX)
+
+
+def one_minus_exp_ref(tau):
+    """float64 twin of :func:`one_minus_exp`."""
+    return -np.expm1(-np.maximum(np.asarray(tau, dtype=np.float64), 0.0))
+
+
+def correct_opacity_ref(alpha, f):
+    """float64 twin of :func:`correct_opacity`."""
+    return one_minus_exp_ref(neg_log1m_ref(alpha) / np.asarray(f, dtype=np.float64))

@@ -1,0 +1,240 @@
+"""Transfer functions: data value -> colour (RGB) and opacity per voxel length.
+
+Two kinds, both exact in the kernel (no lookup table, so a steep transfer
+function is evaluated as steeply as it is written):
+
+* :class:`LinearTF`: piecewise-linear control points ``(value, r, g, b,
+  alpha)``, strictly increasing in value, constant beyond the ends.
+* :class:`WindowTF`: the report's rectangular classifier: ``color, alpha`` for
+  ``lo <= value <= hi``, ``outside_color`` with opacity 0 elsewhere.
+
+Opacity is the opacity of one voxel length; the ray caster corrects it for
+the step (see :mod:`rcq.optics.opacity`). Colours and opacities lie in
+[0, 1]. The kernel's parameters are opaque Dr.Jit values, so that editing a
+TF (same kind, same number of points) reuses the compiled kernel.
+
+Text forms, used by the XML plugin and the CLI:
+
+* points: ``"v r g b a; v r g b a; ..."`` (commas or spaces between numbers);
+* a JSON file: ``{"type": "linear", "points": [[v, r, g, b, a], ...]}`` or
+  ``{"type": "window", "lo": 69.2, "hi": 70.8, "color": [1, 1, 1],
+  "alpha": 1, "outside_color": [0, 0, 0]}``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..errors import OptionError
+
+
+def _check_unit(name: str, values) -> np.ndarray:
+    arr = np.asarray(values, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise OptionError(f"transfer function: '{name}' must be finite (got {values!r})")
+    if np.any(arr < 0) or np.any(arr > 1):
+        raise OptionError(f"transfer function: '{name}' must lie in [0, 1] (got {values!r})")
+    return arr
+
+
+def _color3(name: str, value) -> np.ndarray:
+    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
+    if arr.size == 1:
+        arr = np.repeat(arr, 3)
+    if arr.shape != (3,):
+        raise OptionError(f"transfer function: '{name}' must be one or three numbers (got {value!r})")
+    return _check_unit(name, arr)
+
+
+@dataclass(frozen=True)
+class LinearTF:
+    """Piecewise-linear transfer function through control points.
+
+    Args:
+        points: array-like of shape (K, 5), K >= 1, rows ``(value, r, g, b,
+            alpha)`` with strictly increasing, finite values and colours and
+            opacities in [0, 1].
+    """
+
+    points: np.ndarray = field(repr=False)
+    kind = "linear"
+
+    def __post_init__(self):
+        try:
+            pts = np.array(self.points, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise OptionError(f"transfer function: 'points' must be numbers: {exc}") from None
+        if pts.ndim != 2 or pts.shape[1] != 5 or pts.shape[0] < 1:
+            raise OptionError(
+                "transfer function: 'points' must be rows of 5 numbers (value r g b alpha), "
+                f"got shape {pts.shape}"
+            )
+        if not np.all(np.isfinite(pts[:, 0])):
+            raise OptionError("transfer function: control-point values must be finite")
+        if np.any(np.diff(pts[:, 0]) <= 0):
+            raise OptionError(
+                "transfer function: control-point values must be strictly increasing "
+                f"(got {pts[:, 0].tolist()})"
+            )
+        _check_unit("r g b alpha of the control points", pts[:, 1:])
+        pts.setflags(write=False)
+        object.__setattr__(self, "points", pts)
+
+    @property
+    def value_range(self) -> tuple[float, float]:
+        return float(self.points[0, 0]), float(self.points[-1, 0])
+
+    def max_alpha_in(self, lo: float, hi: float) -> float:
+        """Largest opacity the TF takes on the value interval [lo, hi]."""
+        x, a = self.points[:, 0], self.points[:, 4]
+        inside = a[(x >= lo) & (x <= hi)]
+        ends = np.interp([lo, hi], x, a)
+        return float(max(inside.max(initial=0.0), ends.max()))
+
+    # -- kernel ------------------------------------------------------------
+    def eval(self, v):
+        """Dr.Jit: colour (``mi.Color3f``) and opacity (``mi.Float``) at ``v``."""
+        pts = self.points
+        K = pts.shape[0]
+        op = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731
+        if K == 1:
+            c = mi.Color3f(op(pts[0, 1]), op(pts[0, 2]), op(pts[0, 3]))
+            return c + 0.0 * v, op(pts[0, 4]) + 0.0 * v
+        slopes = np.diff(pts[:, 1:], axis=0) / np.diff(pts[:, 0])[:, None]
+        # Select, per sample, the segment [x_k, x_k+1) it falls into; below
+        # the first point the first value holds, above the last the last.
+        x_sel = op(pts[0, 0])
+        c_sel = [op(pts[0, j]) for j in range(1, 5)]
+        s_sel = [mi.Float(0.0)] * 4
+        for k in range(K):
+            m = v >= op(pts[k, 0])
+            x_sel = dr.select(m, op(pts[k, 0]), x_sel)
+            for j in range(4):
+                c_sel[j] = dr.select(m, op(pts[k, j + 1]), c_sel[j])
+                s_k = slopes[k, j] if k < K - 1 else 0.0
+                s_sel[j] = dr.select(m, op(s_k), s_sel[j])
+        dv = v - x_sel
+        out = [dr.fma(s_sel[j], dv, c_sel[j]) for j in range(4)]
+        # Rounding can push a steep segment a hair past its end values.
+        out = [dr.clip(o, 0.0, 1.0) for o in out]
+        return mi.Color3f(out[0], out[1], out[2]), out[3]
+
+    # -- float64 twin -----------------------------------------------------
+    def eval_ref(self, v):
+        """NumPy float64: ``(rgb (..., 3), alpha (...))`` at values ``v``."""
+        v = np.asarray(v, dtype=np.float64)
+        x = self.points[:, 0]
+        rgb = np.stack([np.interp(v, x, self.points[:, j]) for j in (1, 2, 3)], axis=-1)
+        return rgb, np.interp(v, x, self.points[:, 4])
+
+    def to_json(self) -> dict:
+        return {"type": "linear", "points": self.points.tolist()}
+
+
+@dataclass(frozen=True)
+class WindowTF:
+    """The rectangular window classifier of the report (section 2.1).
+
+    ``color`` and ``alpha`` for ``lo <= v <= hi``; ``outside_color`` and
+    opacity 0 elsewhere.
+    """
+
+    lo: float
+    hi: float
+    color: tuple = (1.0, 1.0, 1.0)
+    alpha: float = 1.0
+    outside_color: tuple = (0.0, 0.0, 0.0)
+    kind = "window"
+
+    def __post_init__(self):
+        for name in ("lo", "hi"):
+            val = getattr(self, name)
+            if not isinstance(val, (int, float)) or not math.isfinite(val):
+                raise OptionError(f"transfer function: window '{name}' must be a finite number (got {val!r})")
+        if not self.lo <= self.hi:
+            raise OptionError(f"transfer function: window needs lo <= hi (got lo={self.lo}, hi={self.hi})")
+        object.__setattr__(self, "color", tuple(_color3("color", self.color)))
+        object.__setattr__(self, "outside_color", tuple(_color3("outside_color", self.outside_color)))
+        object.__setattr__(self, "alpha", float(_check_unit("alpha", self.alpha)))
+        object.__setattr__(self, "lo", float(self.lo))
+        object.__setattr__(self, "hi", float(self.hi))
+
+    @property
+    def value_range(self) -> tuple[float, float]:
+        return self.lo, self.hi
+
+    def max_alpha_in(self, lo: float, hi: float) -> float:
+        return self.alpha if (hi >= self.lo and lo <= self.hi) else 0.0
+
+    def eval(self, v):
+        op = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731
+        inside = (v >= op(self.lo)) & (v <= op(self.hi))
+        c = [dr.select(inside, op(a), op(b)) for a, b in zip(self.color, self.outside_color)]
+        return mi.Color3f(*c), dr.select(inside, op(self.alpha), 0.0)
+
+    def eval_ref(self, v):
+        v = np.asarray(v, dtype=np.float64)
+        inside = (v >= self.lo) & (v <= self.hi)
+        rgb = np.where(inside[..., None], np.array(self.color), np.array(self.outside_color))
+        return rgb, np.where(inside, self.alpha, 0.0)
+
+    def to_json(self) -> dict:
+        return {"type": "window", "lo": self.lo, "hi": self.hi, "color": list(self.color),
+                "alpha": self.alpha, "outside_color": list(self.outside_color)}
+
+
+TransferFunction = LinearTF | WindowTF
+
+
+def parse_points(text: str) -> np.ndarray:
+    """Parse ``"v r g b a; v r g b a; ..."`` into a (K, 5) array."""
+    rows = [r.strip() for r in str(text).replace("\n", ";").split(";") if r.strip()]
+    if not rows:
+        raise OptionError("raycast: 'tf_points' is empty; expected 'v r g b a; v r g b a; ...'")
+    out = []
+    for row in rows:
+        parts = row.replace(",", " ").replace(":", " ").split()
+        if len(parts) != 5:
+            raise OptionError(
+                f"raycast: 'tf_points' row {row!r} must have 5 numbers (value r g b alpha)"
+            )
+        try:
+            out.append([float(p) for p in parts])
+        except ValueError:
+            raise OptionError(f"raycast: 'tf_points' row {row!r} holds a non-number") from None
+    return np.array(out)
+
+
+def from_json(obj: dict) -> TransferFunction:
+    """A TF from its JSON form (see the module docstring)."""
+    if not isinstance(obj, dict) or "type" not in obj:
+        raise OptionError("transfer function JSON must be an object with a 'type' of 'linear' or 'window'")
+    kind = obj["type"]
+    try:
+        if kind == "linear":
+            return LinearTF(obj["points"])
+        if kind == "window":
+            kw = {k: obj[k] for k in ("color", "alpha", "outside_color") if k in obj}
+            return WindowTF(obj["lo"], obj["hi"], **kw)
+    except KeyError as exc:
+        raise OptionError(f"transfer function JSON of type {kind!r} lacks the key {exc}") from None
+    raise OptionError(f"transfer function 'type' must be one of 'linear', 'window' (got {kind!r})")
+
+
+def load(path: str) -> TransferFunction:
+    """Read a TF from a JSON file."""
+    if not os.path.isfile(path):
+        raise OptionError(f"raycast: transfer-function file 'tf' = {path!r} does not exist")
+    try:
+        with open(path) as fh:
+            obj = json.load(fh)
+    except json.JSONDecodeError as exc:
+        raise OptionError(f"raycast: transfer-function file {path!r} is not valid JSON: {exc}") from None
+    return from_json(obj)

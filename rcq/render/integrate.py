@@ -1,0 +1,64 @@
+"""What the ``raycast`` plugin does with a camera ray.
+
+:class:`VolumeRenderer` owns the options and the per-scene state (the grid
+texture), and turns a camera ray into radiance: the composited emission plus
+the environment seen through the volume.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+
+from .march import march
+from .options import RaycastOptions
+from .volume import Grid, find_grid
+
+
+def _to_spectrum(color):
+    """``mi.Color3f`` -> the variant's spectrum type (RGB or mono)."""
+    if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
+        return mi.Spectrum(mi.luminance(color))
+    return mi.Spectrum(color)
+
+
+class VolumeRenderer:
+    """Ray-casts one scene volume with a fixed set of options."""
+
+    def __init__(self, options: RaycastOptions):
+        self.options = options
+        self._grid: Grid | None = None
+        self._grid_key = None
+
+    def set_options(self, **changes) -> None:
+        self.options = self.options.with_(**changes)
+
+    def grid(self, scene) -> Grid:
+        """The scene's grid, rebuilt when the scene or its data changed."""
+        params = mi.traverse(scene)
+        data_keys = [k for k in params.keys() if k.endswith("sigma_t.data")]
+        key = (id(scene), tuple(params[k].array.index for k in data_keys))
+        if self._grid is None or key != self._grid_key:
+            self._grid = find_grid(scene)
+            self._grid_key = key
+            if self.options.physical and self._grid.albedo not in (None, 0.0):
+                warnings.warn(
+                    "raycast: physical mode models absorption only; the medium's albedo "
+                    f"({self._grid.albedo}) is ignored, so in-scattered light is missing",
+                    stacklevel=2,
+                )
+        return self._grid
+
+    def sample(self, scene, ray, active=True):
+        grid = self.grid(scene)
+        C, T = march(grid, self.options, ray.o, ray.d, ray.maxt, active)
+        L = dr.zeros(mi.Spectrum, dr.width(ray.d)) if C is None else _to_spectrum(C)
+        env = scene.environment()
+        if env is not None:
+            si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.d))
+            si.wi = -ray.d
+            si.t = dr.inf
+            L = L + T * env.eval(si, active)
+        return L

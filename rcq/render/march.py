@@ -1,0 +1,107 @@
+r"""One recorded loop per ray: step, resample, classify, composite.
+
+The ray :math:`x(t) = o + t\,d` (world units, :math:`|d| = 1`) is clipped
+to the grid's box in the unit-cube frame of the ``gridvolume``. The interval
+:math:`[t_0, t_1]` is cut into :math:`n = \lceil (t_1-t_0)/\Delta t\rceil`
+segments of length :math:`\Delta t = h/f` (the last one shorter), and each
+segment is sampled at its midpoint. A segment of length :math:`\ell` has the
+optical depth
+
+* physical mode: :math:`\tau = \sigma_t(x)\,s\,\ell` (``scale`` s);
+* TF mode: :math:`\tau = -\ln(1-\alpha(v))\,\ell/h`, i.e. the opacity
+  :math:`\alpha` of one voxel length h corrected for the step.
+
+Only the work the options call for is traced: no colour in physical mode,
+no termination test when termination is off, no background lookup without
+an environment emitter.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..optics.composite import FrontToBack, ftb_step
+from ..optics.opacity import neg_log1m
+from .options import RaycastOptions
+from .volume import Grid
+
+
+def unit_box_interval(a, b):
+    """Slab test of the ray ``a + t b`` against the unit cube [0, 1]^3.
+
+    Returns ``(hit, t_near, t_far)``. An axis with ``b_i == 0`` admits every
+    t when ``0 <= a_i <= 1`` and none otherwise (Mitsuba 3.9.1's
+    ``BoundingBox3f.ray_intersect`` reports hits there for the y and z axes).
+    """
+    t_near = mi.Float(-dr.inf)
+    t_far = mi.Float(dr.inf)
+    for i in range(3):
+        ai, bi = a[i], b[i]
+        flat = bi == 0.0
+        inv = dr.rcp(dr.select(flat, 1.0, bi))
+        t_a, t_b = -ai * inv, (1.0 - ai) * inv
+        inside = (ai >= 0.0) & (ai <= 1.0)
+        lo = dr.select(flat, dr.select(inside, -dr.inf, dr.inf), dr.minimum(t_a, t_b))
+        hi = dr.select(flat, dr.select(inside, dr.inf, -dr.inf), dr.maximum(t_a, t_b))
+        t_near = dr.maximum(t_near, lo)
+        t_far = dr.minimum(t_far, hi)
+    return t_near <= t_far, t_near, t_far
+
+
+def _local_ray(grid: Grid, o, d):
+    """Ray origin and direction in the unit-cube frame, and its box interval."""
+    M = mi.Transform4f(grid.to_local.astype(np.float32).tolist())
+    a = M @ mi.Point3f(o)
+    b = M @ mi.Vector3f(d)
+    hit, t_near, t_far = unit_box_interval(a, b)
+    return a, b, hit, t_near, t_far
+
+
+@dr.syntax
+def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active):
+    """Composite along rays ``o + t d``; returns ``(C or None, T)``.
+
+    ``C`` (``mi.Color3f``) is the emission composited front to back (None in
+    physical mode); ``T`` is the transmittance through the volume.
+    """
+    a, b, hit, t_near, t_far = _local_ray(grid, o, d)
+    t0 = dr.maximum(t_near, 0.0)
+    t1 = dr.minimum(t_far, maxt)
+    active = mi.Bool(active) & hit & (t1 > t0)
+
+    h = grid.voxel_length
+    dt = dr.opaque(mi.Float, h / opts.samples_per_voxel)
+    inv_h = dr.opaque(mi.Float, 1.0 / h)
+    sigma_scale = dr.opaque(mi.Float, grid.scale)
+    n = dr.select(active, dr.ceil((t1 - t0) / dt), 0.0)
+
+    tex = grid.texture
+    # Only plain callables and Dr.Jit values may be read inside the loop:
+    # dataclasses there would become (checked) loop state.
+    classify = opts.tf.eval if opts.tf is not None else None
+    with_color = classify is not None
+    stop = opts.termination > 0.0
+    tau_stop = dr.opaque(mi.Float, float(-np.log(opts.termination)) if stop else 0.0)
+
+    acc = FrontToBack.zeros(dr.width(t0), with_color)
+    i = mi.Float(0.0)
+    while active:
+        s = dr.fma(i, dt, t0)
+        e = dr.select(i + 1.0 >= n, t1, dr.minimum(dr.fma(i + 1.0, dt, t0), t1))
+        length = e - s
+        p = a + b * (0.5 * (s + e))
+        v = tex.eval(p)[0]
+        if with_color:
+            color, alpha = classify(v)
+            tau = neg_log1m(alpha) * (length * inv_h)
+        else:
+            color = None
+            tau = dr.maximum(v, 0.0) * sigma_scale * length
+        acc = ftb_step(acc, tau, color)
+        i += 1.0
+        active &= i < n
+        if stop:
+            active &= acc.tau < tau_stop
+    return acc.C, acc.transmittance()

@@ -1,0 +1,80 @@
+"""The typed, validated option set of the ``raycast`` integrator.
+
+Everything the kernel branches on is a plain Python value here, so the
+branch is taken while tracing and the compiled kernel holds only the work
+the options call for.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from ..errors import OptionError
+from ..optics.transfer import TransferFunction
+
+ORDERS = ("post",)
+F_MIN, F_MAX = 0.5, 64.0
+
+
+def _choice(name: str, value, allowed) -> str:
+    if value not in allowed:
+        raise OptionError(
+            f"raycast: '{name}' must be one of {', '.join(repr(a) for a in allowed)} (got {value!r})"
+        )
+    return value
+
+
+def _number(name: str, value, lo: float, hi: float, *, lo_open=False, what="") -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise OptionError(f"raycast: '{name}' must be a number (got {value!r})") from None
+    ok = math.isfinite(x) and (x > lo if lo_open else x >= lo) and x <= hi
+    if not ok:
+        bracket = "(" if lo_open else "["
+        raise OptionError(
+            f"raycast: '{name}' must lie in {bracket}{lo:g}, {hi:g}]{what} (got {value!r})"
+        )
+    return x
+
+
+@dataclass(frozen=True)
+class RaycastOptions:
+    """Options of one ray-casting configuration (see the plugin docstring).
+
+    Attributes:
+        order: classification order; ``"post"`` resamples the data, then
+            classifies.
+        samples_per_voxel: f, samples per voxel length (0.5 to 64).
+        termination: early ray termination when the remaining transmittance
+            drops below this (0 switches it off).
+        tf: transfer function, or None for physical mode (opacity from the
+            medium's sigma_t and scale, no emission).
+    """
+
+    order: str = "post"
+    samples_per_voxel: float = 2.0
+    termination: float = 1e-3
+    tf: TransferFunction | None = None
+
+    def __post_init__(self):
+        _choice("order", self.order, ORDERS)
+        object.__setattr__(
+            self,
+            "samples_per_voxel",
+            _number("samples_per_voxel", self.samples_per_voxel, F_MIN, F_MAX),
+        )
+        object.__setattr__(
+            self, "termination", _number("termination", self.termination, 0.0, 1.0,
+                                         what=" (remaining transmittance; 0 = off)")
+        )
+        if self.termination >= 1.0:
+            raise OptionError("raycast: 'termination' must be below 1 (1 would stop every ray at once)")
+
+    @property
+    def physical(self) -> bool:
+        return self.tf is None
+
+    def with_(self, **changes) -> "RaycastOptions":
+        return replace(self, **changes)

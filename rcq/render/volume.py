@@ -1,0 +1,205 @@
+"""The scene's grid, read the way Mitsuba's ``gridvolume`` reads it.
+
+A volume in a Mitsuba scene is a shape (usually a ``cube``) with a ``null``
+BSDF whose ``interior`` is a ``heterogeneous`` medium; its ``sigma_t`` is a
+``gridvolume``. ``gridvolume`` maps world space to the unit cube by the
+inverse of its ``to_world``, then looks up a ``Texture3f`` with voxel
+centres at ``(i + 0.5)/N``, trilinear filtering and clamping at the border.
+This module recovers exactly that: the data tensor (Z, Y, X, C) from
+``mi.traverse``, the world-to-unit-cube transform from the medium's
+description, and checks the result against Mitsuba's own evaluation at
+random points before it is used.
+
+Mitsuba 3.9.1 exposes no accessor for a ``gridvolume``'s ``to_world``: it is
+parsed from ``str(medium)``, which prints 6 significant digits. Simple
+transforms (translations and scales with short decimals) come back exactly;
+others to a relative 5e-7, far below a voxel for any grid this machine can
+hold. The check below guards the parse.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..errors import SceneError
+
+
+@dataclass
+class Grid:
+    """One scene volume: data, placement and medium parameters."""
+
+    data: np.ndarray = field(repr=False)  # (Z, Y, X) float32
+    to_local: np.ndarray = field(repr=False)  # 4x4, world -> unit cube
+    scale: float = 1.0  # the medium's sigma_t scale
+    albedo: float | None = 0.0  # constant albedo, None if not constant
+    shape_id: str = ""
+    texture: object = field(default=None, repr=False)
+
+    @property
+    def resolution(self) -> tuple[int, int, int]:
+        """(X, Y, Z) voxel counts."""
+        z, y, x = self.data.shape
+        return x, y, z
+
+    @property
+    def to_world(self) -> np.ndarray:
+        return np.linalg.inv(self.to_local)
+
+    @property
+    def voxel_size(self) -> np.ndarray:
+        """World-space voxel edge lengths along the grid's x, y, z axes."""
+        cols = self.to_world[:3, :3]
+        return np.linalg.norm(cols, axis=0) / np.array(self.resolution, dtype=np.float64)
+
+    @property
+    def voxel_length(self) -> float:
+        """h: the unit of 'samples per voxel' and of TF opacities.
+
+        The smallest world-space voxel edge, so that f samples per voxel
+        sample every axis at least f times per voxel.
+        """
+        return float(self.voxel_size.min())
+
+    def make_texture(self):
+        tensor = mi.TensorXf(np.ascontiguousarray(self.data[..., None], dtype=np.float32))
+        self.texture = mi.Texture3f(
+            tensor, use_accel=False, filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp
+        )
+        return self.texture
+
+
+_MATRIX_RE = re.compile(
+    r"sigma_t\s*=\s*GridVolume\[\s*to_local\s*=\s*Transform\[\s*matrix=\[(.*?)\]\s*,\s*inverse_transpose",
+    re.S,
+)
+
+
+def _parse_to_local(desc: str) -> np.ndarray:
+    m = _MATRIX_RE.search(desc)
+    if not m:
+        raise SceneError(
+            "raycast: could not read the gridvolume's placement (to_world) from the medium; "
+            "is 'sigma_t' a gridvolume?"
+        )
+    nums = re.findall(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?", m.group(1))
+    if len(nums) != 16:
+        raise SceneError("raycast: the gridvolume's to_world matrix could not be parsed")
+    return np.array([float(x) for x in nums], dtype=np.float64).reshape(4, 4)
+
+
+def volume_shapes(scene) -> list:
+    """Shapes of the scene whose interior is a heterogeneous medium."""
+    out = []
+    for shape in scene.shapes():
+        med = shape.interior_medium() if shape.is_medium_transition() else None
+        if med is not None and med.class_name() == "HeterogeneousMedium":
+            out.append(shape)
+    return out
+
+
+def find_grid(scene) -> Grid:
+    """The scene's single heterogeneous-medium grid, checked."""
+    shapes = volume_shapes(scene)
+    if not shapes:
+        raise SceneError(
+            "raycast: the scene has no volume. Add a shape (e.g. a 'cube') with a 'null' BSDF "
+            "whose 'interior' is a 'heterogeneous' medium with a 'gridvolume' as 'sigma_t'."
+        )
+    if len(shapes) > 1:
+        raise SceneError(
+            f"raycast: the scene has {len(shapes)} heterogeneous media; raycast renders exactly one"
+        )
+    shape = shapes[0]
+    med = shape.interior_medium()
+    params = mi.traverse(med)
+    if "sigma_t.data" not in params:
+        raise SceneError("raycast: the medium's 'sigma_t' must be a 'gridvolume'")
+    tensor = params["sigma_t.data"]
+    data = np.array(tensor, dtype=np.float32)
+    if data.ndim != 4:
+        raise SceneError(f"raycast: 'sigma_t' grid has unexpected shape {data.shape}")
+    if data.shape[3] != 1:
+        raise SceneError(
+            f"raycast: the 'sigma_t' grid has {data.shape[3]} channels; raycast needs one "
+            "(a scalar field). Select one channel when writing the .vol file."
+        )
+    data = data[..., 0]
+    bad = ~np.isfinite(data)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0][::-1])
+        raise SceneError(
+            f"raycast: the 'sigma_t' grid holds {int(bad.sum())} NaN/Inf values "
+            f"(first at voxel x,y,z={idx}); clean the data before rendering"
+        )
+    albedo = None
+    if "albedo.value.value" in params:
+        albedo = float(np.array(params["albedo.value.value"]).ravel()[0])
+    scale = float(params["scale"]) if "scale" in params else 1.0
+    grid = Grid(
+        data=data,
+        to_local=_parse_to_local(str(med)),
+        scale=scale,
+        albedo=albedo,
+        shape_id=shape.id(),
+    )
+    grid.make_texture()
+    _check_against_mitsuba(grid, med)
+    return grid
+
+
+def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> None:
+    """Compare our lookup with the medium's own sigma_t at random points."""
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(0.02, 0.98, size=(n, 3))
+    world = (grid.to_world @ np.c_[u, np.ones(n)].T).T[:, :3]
+    mei = dr.zeros(mi.MediumInteraction3f, n)
+    mei.p = mi.Point3f(world[:, 0], world[:, 1], world[:, 2])
+    _, _, sigma_t = medium.get_scattering_coefficients(mei)
+    theirs = np.array(sigma_t)
+    theirs = theirs[0] if theirs.ndim == 2 else theirs
+    ours = np.array(grid.texture.eval(mi.Point3f(u[:, 0], u[:, 1], u[:, 2]))[0]) * grid.scale
+    tol = 2e-3 * float(np.abs(grid.data).max()) * abs(grid.scale) + 1e-6
+    err = float(np.abs(ours - theirs).max())
+    if err > tol:
+        raise SceneError(
+            "raycast: the grid as reconstructed disagrees with Mitsuba's own gridvolume "
+            f"(max difference {err:.3g}, allowed {tol:.3g}); please report this scene"
+        )
+
+
+def trilinear_ref(data: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """float64 twin of the gridvolume lookup.
+
+    ``data`` is (Z, Y, X); ``u`` is (..., 3) unit-cube coordinates (x, y, z).
+    Voxel centres at (i + 0.5)/N, clamped at the border.
+    """
+    data = np.asarray(data, dtype=np.float64)
+    Z, Y, X = data.shape
+    u = np.asarray(u, dtype=np.float64)
+    out_shape = u.shape[:-1]
+    u = u.reshape(-1, 3)
+    idx, frac = [], []
+    for axis, n in enumerate((X, Y, Z)):
+        g = np.clip(u[:, axis] * n - 0.5, 0.0, n - 1.0)
+        i0 = np.minimum(np.floor(g).astype(np.int64), max(n - 2, 0))
+        idx.append(i0)
+        frac.append(g - i0)
+    out = np.zeros(u.shape[0])
+    for dz in (0, 1):
+        for dy in (0, 1):
+            for dx in (0, 1):
+                w = (
+                    (frac[0] if dx else 1 - frac[0])
+                    * (frac[1] if dy else 1 - frac[1])
+                    * (frac[2] if dz else 1 - frac[2])
+                )
+                xi = np.minimum(idx[0] + dx, X - 1)
+                yi = np.minimum(idx[1] + dy, Y - 1)
+                zi = np.minimum(idx[2] + dz, Z - 1)
+                out += w * data[zi, yi, xi]
+    return out.reshape(out_shape)

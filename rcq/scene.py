@@ -1,0 +1,55 @@
+"""Loading and rendering scenes from Python, with clear errors.
+
+``mi.load_file`` and ``mi.render`` wrap errors raised inside plugins into
+long ``RuntimeError`` texts; these helpers check first and raise rcq's own
+errors (:class:`~rcq.errors.SceneError`, :class:`~rcq.errors.OptionError`).
+"""
+
+from __future__ import annotations
+
+import os
+
+import mitsuba as mi
+import numpy as np
+
+from .errors import OptionError, SceneError
+
+
+def _unwrap(exc: Exception) -> Exception:
+    text = str(exc)
+    for cls in (OptionError, SceneError):
+        marker = cls.__name__ + ": "
+        if marker in text:
+            return cls(text.rsplit(marker, 1)[1].strip().splitlines()[0])
+    return exc
+
+
+def load_scene(path: str, **defaults):
+    """``mi.load_file`` with a check that the file exists and clean errors."""
+    if not os.path.isfile(path):
+        raise SceneError(f"scene file {path!r} does not exist")
+    try:
+        return mi.load_file(path, **{k: str(v) for k, v in defaults.items()})
+    except RuntimeError as exc:
+        raise _unwrap(exc) from exc
+
+
+def raycaster(scene):
+    """The scene's ``raycast`` integrator's renderer, or None."""
+    integ = scene.integrator()
+    return getattr(integ, "renderer", None)
+
+
+def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
+    """Render to a float32 (H, W, C) array; raycast scenes are checked first."""
+    integ = integrator if integrator is not None else scene.integrator()
+    renderer = getattr(integ, "renderer", None)
+    if renderer is not None:
+        renderer.grid(scene)  # raises SceneError before any kernel is traced
+    film = scene.sensors()[sensor].film()
+    size = film.crop_size()
+    if size[0] == 0 or size[1] == 0:
+        raise OptionError(f"image size must be positive (got {size[0]}x{size[1]})")
+    kw = {"spp": int(spp)} if spp else {}
+    img = mi.render(scene, integrator=integ, seed=seed, sensor=sensor, **kw)
+    return np.array(img, dtype=np.float32)

@@ -1,0 +1,60 @@
+"""Mitsuba's binary ``.vol`` grid format: writing, reading, checking.
+
+Layout (little endian): ``b"VOL"``, version byte 3, int32 encoding (1 =
+float32), int32 xres, yres, zres, int32 channels, six float32 bounding-box
+numbers (ignored by Mitsuba 3, which places the grid with ``to_world``), then
+``xres*yres*zres*channels`` float32 values, x fastest, then y, then z, the
+channels interleaved.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+
+import numpy as np
+
+from .errors import SceneError
+
+HEADER = struct.Struct("<3sBiiiii6f")
+
+
+def write_vol(path: str, data: np.ndarray) -> None:
+    """Write a (Z, Y, X) or (Z, Y, X, C) array as a float32 ``.vol`` file, atomically."""
+    arr = np.asarray(data, dtype=np.float32)
+    if arr.ndim == 3:
+        arr = arr[..., None]
+    if arr.ndim != 4:
+        raise ValueError(f"write_vol: data must be (Z, Y, X) or (Z, Y, X, C), got {arr.shape}")
+    z, y, x, c = arr.shape
+    header = HEADER.pack(b"VOL", 3, 1, x, y, z, c, 0, 0, 0, 1, 1, 1)
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb") as fh:
+        fh.write(header)
+        fh.write(np.ascontiguousarray(arr).tobytes())
+    os.replace(tmp, path)
+
+
+def read_vol(path: str) -> np.ndarray:
+    """Read a float32 ``.vol`` file into a (Z, Y, X, C) array, checking its size."""
+    if not os.path.isfile(path):
+        raise SceneError(f"volume file {path!r} does not exist")
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        head = fh.read(HEADER.size)
+        if len(head) < HEADER.size:
+            raise SceneError(f"volume file {path!r} is truncated: {size} bytes, shorter than a header")
+        magic, version, enc, x, y, z, c, *_ = HEADER.unpack(head)
+        if magic != b"VOL" or version != 3:
+            raise SceneError(f"volume file {path!r} is not a Mitsuba .vol file (version 3)")
+        if enc != 1:
+            raise SceneError(f"volume file {path!r}: encoding {enc} is not supported (only 1 = float32)")
+        if min(x, y, z, c) <= 0:
+            raise SceneError(f"volume file {path!r}: header gives a size of {x}x{y}x{z}x{c}")
+        expected = HEADER.size + 4 * x * y * z * c
+        if size != expected:
+            raise SceneError(
+                f"volume file {path!r}: header says {x}x{y}x{z}x{c} float32 ({expected} bytes) "
+                f"but the file has {size} bytes"
+            )
+        return np.frombuffer(fh.read(), dtype="<f4").reshape(z, y, x, c).copy()

@@ -1,0 +1,50 @@
+<!-- The report's section 3.5: a foggy tunnel (density 1, opacity $fog per voxel) with a
+     bright dense block (density 200) at its far end, seen down the tunnel's axis. -->
+<scene version="3.0.0">
+    <default name="spp" value="1"/>
+    <default name="res" value="64"/>
+    <default name="f" value="1"/>
+    <default name="order" value="post"/>
+    <default name="fog" value="0.004"/>
+    <integrator type="raycast">
+        <string name="order" value="$order"/>
+        <float name="samples_per_voxel" value="$f"/>
+        <string name="tf" value="linear"/>
+        <string name="tf_points" value="0 0 0 0 0; 1 0.7 0.7 0.75 $fog; 100 0.7 0.7 0.75 $fog;
+                                       101 1 0.6 0.2 1; 200 1 0.6 0.2 1"/>
+    </integrator>
+
+    <sensor type="orthographic">
+        <transform name="to_world">
+            <scale value="0.55, 0.55, 1"/>
+            <lookat origin="0, 0, 3" target="0, 0, 0" up="0, 1, 0"/>
+        </transform>
+        <sampler type="independent">
+            <integer name="sample_count" value="$spp"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$res"/>
+            <integer name="height" value="$res"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+
+
+    <shape type="cube">
+        <bsdf type="null"/>
+        <transform name="to_world">
+            <scale value="0.25, 0.25, 1"/>
+        </transform>
+        <medium type="heterogeneous" name="interior">
+            <float name="albedo" value="0"/>
+            <volume type="gridvolume" name="sigma_t">
+                <string name="filename" value="data/fog.vol"/>
+                <transform name="to_world">
+                    <scale value="2"/>
+                    <translate value="-1, -1, -1"/>
+            <scale value="0.25, 0.25, 1"/>
+                </transform>
+            </volume>
+        </medium>
+    </shape>
+</scene>

@@ -1,0 +1,143 @@
+"""Generators of the scenes' volume data, reproducible from a seed.
+
+Run ``python scenes/generate.py`` (or ``rcq scenes``) to write every grid into
+``scenes/data/``; each scene XML names its file there. Every generator is a
+pure function of its arguments and returns a (Z, Y, X) float32 array.
+
+Grids:
+
+* ``demo``: a smooth blobby object with a gyroid-carved core (TF scene).
+* ``layers``: the report's fig. 3: tilted layers of continuously increasing
+  density ``v = 2 (i + j) + 1`` (voxel indices i, j): every voxel holds an
+  odd integer, so no voxel value falls inside the window [69.2, 70.8],
+  while the continuous field passes through 70 between voxels 69 and 71.
+* ``iso``: a torus whose density falls off linearly with the distance from
+  its core circle: a sharp window picks out a thin iso-surface shell.
+* ``fog``: a foggy tunnel (density 1) with a dense block (density 200) at
+  its far end (report, section 3.5).
+* ``selfocc``: a flat bright half (density 1) next to an empty one
+  (density 0), the boundary tilted against the grid (figs. 14-15).
+* ``absorb``: smooth random blobs of extinction for the physical mode and
+  ``volpath`` (albedo 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+DATA = os.path.join(HERE, "data")
+
+
+def _centres(n: tuple[int, int, int]):
+    """Voxel-centre coordinates in [0, 1], as (z, y, x) broadcastable arrays."""
+    z, y, x = (((np.arange(k) + 0.5) / k) for k in n)
+    return z[:, None, None], y[None, :, None], x[None, None, :]
+
+
+def blobs(n=(64, 64, 64), count=24, seed=1, sharp=1.0) -> np.ndarray:
+    """Sum of random Gaussian blobs inside the unit cube, peak about 1."""
+    rng = np.random.default_rng(seed)
+    z, y, x = _centres(n)
+    out = np.zeros(n, dtype=np.float64)
+    for _ in range(count):
+        c = rng.uniform(0.25, 0.75, 3)
+        r = rng.uniform(0.06, 0.16) / sharp
+        w = rng.uniform(0.4, 1.0)
+        out += w * np.exp(-((x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2) / (2 * r * r))
+    return (out / out.max()).astype(np.float32)
+
+
+def demo(n=(128, 128, 128), seed=3) -> np.ndarray:
+    """Blobby object, values 0..1, with a gyroid-carved denser core."""
+    z, y, x = _centres(n)
+    base = blobs(n, count=40, seed=seed).astype(np.float64)
+    k = 2 * np.pi * 5
+    gyroid = np.sin(k * x) * np.cos(k * y) + np.sin(k * y) * np.cos(k * z) + np.sin(k * z) * np.cos(k * x)
+    core = np.clip(base * 1.6 - 0.6, 0, 1) * (np.abs(gyroid) < 0.6)
+    return np.clip(0.55 * base + 0.45 * core, 0, 1).astype(np.float32)
+
+
+def layers(n=(48, 48, 48)) -> np.ndarray:
+    """Tilted layers ``v = 2 (i + j) + 1`` (odd integers only), i along x, j along y."""
+    zz, yy, xx = np.meshgrid(*(np.arange(k) for k in n), indexing="ij")
+    return (2.0 * (xx + yy) + 1.0).astype(np.float32)
+
+
+def iso(n=(64, 64, 64), R=0.28, r=0.12) -> np.ndarray:
+    """Torus: 100 at its core circle, falling by 100 per unit of distance."""
+    z, y, x = _centres(n)
+    q = np.sqrt((x - 0.5) ** 2 + (z - 0.5) ** 2) - R
+    d = np.sqrt(q**2 + (y - 0.5) ** 2)
+    return np.clip(100.0 * (1.0 - d / (2 * r)), 0, None).astype(np.float32)
+
+
+def fog(n=(128, 32, 32)) -> np.ndarray:
+    """A tunnel along z: fog of density 1 everywhere, a block of 200 at the far end."""
+    out = np.ones(n, dtype=np.float32)
+    Z, Y, X = n
+    out[: Z // 8, Y // 4 : 3 * Y // 4, X // 4 : 3 * X // 4] = 200.0
+    return out
+
+
+def selfocc(n=(32, 32, 32), tilt=0.37) -> np.ndarray:
+    """1 on one side of a plane tilted against the grid, 0 on the other."""
+    z, y, x = _centres(n)
+    return ((x - 0.5) + tilt * (y - 0.5) + 0.5 * tilt * (z - 0.5) > 0).astype(np.float32)
+
+
+def absorb(n=(48, 48, 48), seed=5) -> np.ndarray:
+    """Smooth extinction blobs, peak 1 (scaled by the medium's 'scale')."""
+    return blobs(n, count=16, seed=seed)
+
+
+GRIDS = {
+    "demo": demo,
+    "layers": layers,
+    "iso": iso,
+    "fog": fog,
+    "selfocc": selfocc,
+    "absorb": absorb,
+}
+
+
+def write_all(out_dir: str = DATA, names=None, quiet=False) -> list[str]:
+    sys.path.insert(0, os.path.dirname(HERE))
+    from rcq.volfile import write_vol
+
+    os.makedirs(out_dir, exist_ok=True)
+    paths = []
+    for name in names or GRIDS:
+        path = os.path.join(out_dir, f"{name}.vol")
+        write_vol(path, GRIDS[name]())
+        paths.append(path)
+        if not quiet:
+            print(f"wrote {path}")
+    return paths
+
+
+def ensure(names=None, out_dir: str = DATA) -> None:
+    """Write the grids that are missing."""
+    missing = [n for n in (names or GRIDS) if not os.path.isfile(os.path.join(out_dir, f"{n}.vol"))]
+    if missing:
+        write_all(out_dir, missing, quiet=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default=DATA, help="output folder (default: scenes/data)")
+    ap.add_argument("names", nargs="*", help=f"grids to write: {', '.join(GRIDS)} (default: all)")
+    args = ap.parse_args(argv)
+    unknown = [n for n in args.names if n not in GRIDS]
+    if unknown:
+        ap.error(f"unknown grid(s) {unknown}; choose from {', '.join(GRIDS)}")
+    write_all(args.out, args.names or None)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
