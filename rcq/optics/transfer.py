@@ -181,7 +181,9 @@ class WindowTF:
 
     def eval_ref(self, v):
         v = np.asarray(v, dtype=np.float64)
-        inside = (v >= self.lo) & (v <= self.hi)
+        # The kernel compares against float32 bounds; so does the twin.
+        lo, hi = float(np.float32(self.lo)), float(np.float32(self.hi))
+        inside = (v >= lo) & (v <= hi)
         rgb = np.where(inside[..., None], np.array(self.color), np.array(self.outside_color))
         return rgb, np.where(inside, self.alpha, 0.0)
 

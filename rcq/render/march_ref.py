@@ -1,0 +1,78 @@
+"""float64 NumPy twin of :func:`rcq.render.march.march`.
+
+Written as plainly as possible: the same segments (midpoint samples, the
+last segment shorter), the same lookup conventions (:func:`trilinear_ref`),
+the same classification (``tf.eval_ref``), compositing with exact
+``log1p``/``expm1`` and a running float64 transmittance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .options import RaycastOptions
+from .volume import trilinear_ref
+
+
+def unit_box_interval_ref(a: np.ndarray, b: np.ndarray):
+    """float64 slab test of rays ``a + t b`` (N, 3) against [0, 1]^3."""
+    t_near = np.full(a.shape[0], -np.inf)
+    t_far = np.full(a.shape[0], np.inf)
+    for i in range(3):
+        ai, bi = a[:, i], b[:, i]
+        flat = bi == 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta, tb = -ai / bi, (1 - ai) / bi
+        inside = (ai >= 0) & (ai <= 1)
+        lo = np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb))
+        hi = np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb))
+        t_near, t_far = np.maximum(t_near, lo), np.minimum(t_far, hi)
+    return t_near <= t_far, t_near, t_far
+
+
+def march_ref(data, to_local, voxel_length, scale, opts: RaycastOptions, o, d, maxt=np.inf):
+    """Composite along rays; returns ``(C (N, 3) or None, T (N,))`` in float64.
+
+    Args:
+        data: (Z, Y, X) grid.
+        to_local: 4x4 world -> unit cube.
+        voxel_length: h, world units.
+        scale: the medium's sigma_t scale (physical mode).
+        o, d: (N, 3) world-space ray origins and unit directions.
+    """
+    o = np.asarray(o, dtype=np.float64)
+    d = np.asarray(d, dtype=np.float64)
+    M = np.asarray(to_local, dtype=np.float64)
+    a = o @ M[:3, :3].T + M[:3, 3]
+    b = d @ M[:3, :3].T
+    hit, t_near, t_far = unit_box_interval_ref(a, b)
+    t0 = np.maximum(t_near, 0.0)
+    t1 = np.minimum(t_far, maxt)
+    active = hit & (t1 > t0)
+    dt = voxel_length / opts.samples_per_voxel
+    n = np.where(active, np.ceil((np.where(active, t1 - t0, 0.0)) / dt), 0).astype(np.int64)
+    N = o.shape[0]
+    C = np.zeros((N, 3))
+    T = np.ones(N)
+    tau_acc = np.zeros(N)
+    tau_stop = -np.log(opts.termination) if opts.termination > 0 else np.inf
+    live = n > 0
+    for i in range(int(n.max(initial=0))):
+        s = t0 + i * dt
+        e = np.where(i + 1 >= n, t1, np.minimum(t0 + (i + 1) * dt, t1))
+        length = e - s
+        p = a + b * (0.5 * (s + e))[:, None]
+        v = trilinear_ref(data, p)
+        if opts.tf is None:
+            tau = np.maximum(v, 0.0) * scale * length
+        else:
+            rgb, alpha = opts.tf.eval_ref(v)
+            with np.errstate(divide="ignore"):
+                tau = -np.log1p(-alpha) * length / voxel_length
+            tau = np.where(live, tau, 0.0)
+            C += (T * -np.expm1(-tau))[:, None] * rgb
+        tau = np.where(live, tau, 0.0)  # rays that are done (or missed) add nothing
+        T = T * np.exp(-tau)
+        tau_acc = tau_acc + tau
+        live = live & (i + 1 < n) & (tau_acc < tau_stop)
+    return (None if opts.tf is None else C), T

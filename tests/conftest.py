@@ -1,0 +1,91 @@
+"""Shared fixtures: the variant, the scenes' data, small scene builders.
+
+All tests run on ``llvm_ad_rgb`` (CI has no GPU). ``cuda_*`` is checked by
+``benchmarks/device_check.py`` when a GPU is lent.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+import rcq  # noqa: E402
+
+rcq.set_variant("llvm_ad_rgb")
+
+import drjit as dr  # noqa: E402
+import mitsuba as mi  # noqa: E402
+import numpy as np  # noqa: E402
+
+from scenes import generate  # noqa: E402
+
+SCENES = os.path.join(ROOT, "scenes")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def scene_data():
+    generate.ensure()
+    return generate.DATA
+
+
+@pytest.fixture(autouse=True)
+def _llvm_variant():
+    if mi.variant() != "llvm_ad_rgb":
+        rcq.set_variant("llvm_ad_rgb")
+    yield
+    dr.sync_thread()
+    gc.collect()
+
+
+@pytest.fixture
+def rng(request):
+    """A fresh random generator per test; the seed is printed on failure."""
+    seed = int.from_bytes(os.urandom(4), "little")
+    print(f"random seed for {request.node.name}: {seed}")
+    return np.random.default_rng(seed)
+
+
+def scene_path(name: str) -> str:
+    return os.path.join(SCENES, name)
+
+
+def grid_scene(data, *, integrator=None, to_world=None, sensor=None, env=None, scale=1.0,
+               albedo=0.0, res=(8, 8)):
+    """A scene dict: one cube-shaped grid volume of ``data`` (Z, Y, X)."""
+    to_world = to_world if to_world is not None else mi.ScalarTransform4f()
+    vol_to_world = to_world @ mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)
+    d = {
+        "type": "scene",
+        "integrator": integrator or {"type": "raycast"},
+        "sensor": sensor or {
+            "type": "orthographic",
+            "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
+            @ mi.ScalarTransform4f().scale([0.5, 0.5, 1]),
+            "film": {"type": "hdrfilm", "width": res[0], "height": res[1], "rfilter": {"type": "box"}},
+            "sampler": {"type": "independent", "sample_count": 1},
+        },
+        "cube": {
+            "type": "cube",
+            "to_world": to_world,
+            "bsdf": {"type": "null"},
+            "interior": {
+                "type": "heterogeneous",
+                "albedo": albedo,
+                "scale": scale,
+                "sigma_t": {
+                    "type": "gridvolume",
+                    "data": mi.TensorXf(np.asarray(data, dtype=np.float32)[..., None]),
+                    "to_world": vol_to_world,
+                },
+            },
+        },
+    }
+    if env is not None:
+        d["env"] = {"type": "constant", "radiance": {"type": "rgb", "value": env}}
+    return d

@@ -1,0 +1,95 @@
+"""The recorded march against its float64 twin on random rays and grids."""
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.optics.transfer import LinearTF, WindowTF
+from rcq.render.march import march, unit_box_interval
+from rcq.render.march_ref import march_ref, unit_box_interval_ref
+from rcq.render.options import RaycastOptions
+from rcq.render.volume import find_grid
+from tests.conftest import grid_scene
+
+
+def _random_rays(rng, n, grid):
+    """Rays from a sphere of radius 3 around the box, aimed near its centre."""
+    centre = (grid.to_world @ np.array([0.5, 0.5, 0.5, 1.0]))[:3]
+    o = rng.normal(size=(n, 3))
+    o = centre + 3.0 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    target = centre + rng.uniform(-0.8, 0.8, (n, 3))
+    d = target - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return o, d
+
+
+def _run(grid, opts, o, d):
+    C, T = march(grid, opts, mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)),
+                 mi.Float(np.inf), True)
+    return (None if C is None else np.array(C, dtype=np.float64).T), np.array(T, dtype=np.float64)
+
+
+@pytest.mark.parametrize("mode", ["physical", "linear", "window"])
+def test_march_matches_twin(rng, mode):
+    shape = tuple(int(s) for s in rng.integers(2, 10, 3))
+    data = rng.uniform(0, 1, shape).astype(np.float32)
+    T4 = (mi.ScalarTransform4f().rotate(rng.normal(size=3).tolist(), float(rng.uniform(0, 90)))
+          .scale(rng.uniform(0.5, 1.5, 3).tolist()))
+    grid = find_grid(mi.load_dict(grid_scene(data, to_world=T4, scale=2.0)))
+    tf = {
+        "physical": None,
+        "linear": LinearTF(np.c_[np.linspace(0, 1, 5), rng.uniform(0, 1, (5, 4))]),
+        "window": WindowTF(0.4, 0.6, color=(1, 0.5, 0.2), alpha=0.6),
+    }[mode]
+    f = float(rng.choice([0.5, 1.0, 2.7, 8.0]))
+    opts = RaycastOptions(samples_per_voxel=f, termination=0.0, tf=tf)
+    o, d = _random_rays(rng, 2000, grid)
+    C, T = _run(grid, opts, o, d)
+    C_ref, T_ref = march_ref(grid.data, grid.to_local, grid.voxel_length, grid.scale, opts, o, d)
+    # Sources of difference: float32 ray positions (entry points carry
+    # ~3e-7 world units of rounding at distance 3; times a data gradient of up
+    # to 1/h ~ 10 and a TF slope of a few, that is 1e-5 per sample on the
+    # worst rays) and float32 rounding of the sums. The window TF turns a
+    # 1e-6 shift of a value across its edge into a whole sample, so that mode
+    # compares the fraction of rays that differ.
+    dT = np.abs(T - T_ref)
+    if mode == "window":
+        assert np.mean(dT > 1e-4) < 0.01
+    else:
+        for err in (dT, None if C is None else np.abs(C - C_ref).max(axis=1)):
+            if err is not None:
+                assert err.max() < 1e-4
+                assert np.quantile(err, 0.99) < 1e-5
+
+
+def test_early_termination_matches_twin(rng):
+    data = rng.uniform(0, 1, (6, 6, 6)).astype(np.float32)
+    grid = find_grid(mi.load_dict(grid_scene(data, scale=20.0)))
+    opts = RaycastOptions(samples_per_voxel=2.0, termination=0.05)
+    o, d = _random_rays(rng, 1000, grid)
+    _, T = _run(grid, opts, o, d)
+    _, T_ref = march_ref(grid.data, grid.to_local, grid.voxel_length, grid.scale, opts, o, d)
+    assert np.mean(np.abs(T - T_ref) > 1e-4) < 0.01
+    assert T.min() > 0  # rays stopped: the remaining light is kept, not lost
+
+
+def test_box_interval_grazing_and_axis_parallel(rng):
+    # Axis-parallel rays outside the box in y or z miss it (Mitsuba 3.9.1's
+    # BoundingBox3f.ray_intersect reports hits for some of them); rays along
+    # faces and edges, and random rays, agree with the twin.
+    a = np.array([[0.5, -0.5, 2], [0.5, 0.5, 2], [1.0, 1.0, 2], [0.0, 0.5, 2], [0.5, 2.0, 0.5],
+                  [1.0000001, 0.5, 2]])
+    b = np.array([[0, 0, -1], [0, 0, -1], [0, 0, -1], [0, 0, -1], [0, -1, 0], [0, 0, -1.0]])
+    r = rng.uniform(-1, 2, (500, 3))
+    a = np.r_[a, r]
+    b = np.r_[b, rng.normal(size=(500, 3))]
+    hit, tn, tf = unit_box_interval(mi.Point3f(*a.T.astype(np.float32)), mi.Vector3f(*b.T.astype(np.float32)))
+    hit_ref, tn_ref, tf_ref = unit_box_interval_ref(a.astype(np.float32).astype(np.float64),
+                                                    b.astype(np.float32).astype(np.float64))
+    hit = np.array(hit)
+    assert hit[:6].tolist() == [False, True, True, True, True, False]
+    same = hit == hit_ref
+    assert np.mean(same) > 0.99  # random rays can graze within float32 rounding
+    both = hit & hit_ref
+    np.testing.assert_allclose(np.array(tn)[both], tn_ref[both], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.array(tf)[both], tf_ref[both], rtol=1e-5, atol=1e-5)
