@@ -97,7 +97,9 @@ def transfer_function_from_props(props):
     if kind == "none":
         for key in ("tf_points", "tf_lo", "tf_hi"):
             if key in props:
-                raise OptionError(f"raycast: '{key}' is given but 'tf' is 'none'; set tf='linear' or 'window'")
+                raise OptionError(
+                    f"raycast: '{key}' is given but 'tf' is 'none'; set tf='linear' or 'window'"
+                )
         return None
     if kind == "linear":
         if "tf_points" not in props:

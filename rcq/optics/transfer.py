@@ -176,7 +176,7 @@ class WindowTF:
     def eval(self, v):
         op = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731
         inside = (v >= op(self.lo)) & (v <= op(self.hi))
-        c = [dr.select(inside, op(a), op(b)) for a, b in zip(self.color, self.outside_color)]
+        c = [dr.select(inside, op(a), op(b)) for a, b in zip(self.color, self.outside_color, strict=True)]
         return mi.Color3f(*c), dr.select(inside, op(self.alpha), 0.0)
 
     def eval_ref(self, v):

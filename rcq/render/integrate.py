@@ -31,6 +31,10 @@ class VolumeRenderer:
         self.options = options
         self._grid: Grid | None = None
         self._grid_key = None
+        #: When True, each render keeps the per-ray sample counts in
+        #: ``last_steps`` (evaluated with the image, in the same kernel).
+        self.count_samples = False
+        self.last_steps = None
 
     def set_options(self, **changes) -> None:
         self.options = self.options.with_(**changes)
@@ -53,7 +57,10 @@ class VolumeRenderer:
 
     def sample(self, scene, ray, active=True):
         grid = self.grid(scene)
-        C, T = march(grid, self.options, ray.o, ray.d, ray.maxt, active)
+        C, T, steps = march(grid, self.options, ray.o, ray.d, ray.maxt, active)
+        if self.count_samples:
+            self.last_steps = steps
+            dr.schedule(steps)
         L = dr.zeros(mi.Spectrum, dr.width(ray.d)) if C is None else _to_spectrum(C)
         env = scene.environment()
         if env is not None:

@@ -61,10 +61,11 @@ def _local_ray(grid: Grid, o, d):
 
 @dr.syntax
 def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active):
-    """Composite along rays ``o + t d``; returns ``(C or None, T)``.
+    """Composite along rays ``o + t d``; returns ``(C or None, T, steps)``.
 
     ``C`` (``mi.Color3f``) is the emission composited front to back (None in
-    physical mode); ``T`` is the transmittance through the volume.
+    physical mode); ``T`` is the transmittance through the volume; ``steps``
+    (``mi.Float``) the number of samples each ray took.
     """
     a, b, hit, t_near, t_far = _local_ray(grid, o, d)
     t0 = dr.maximum(t_near, 0.0)
@@ -104,4 +105,4 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active):
         active &= i < n
         if stop:
             active &= acc.tau < tau_stop
-    return acc.C, acc.transmittance()
+    return acc.C, acc.transmittance(), i

@@ -23,7 +23,9 @@ def test_linear_tf_matches_twin(rng, k):
     # float32 c_k + s_k (v - x_k): error of a few ulps of the values (<= 1),
     # plus the slope times the rounding of v - x_k (|v| <= 120: 1e-5 abs);
     # the steepest random segment has slope below 1/1e-3, hence 1e-2 worst case.
-    slopes = np.abs(np.diff(tf.points[:, 1:], axis=0) / np.diff(tf.points[:, 0])[:, None]) if k > 1 else np.zeros(1)
+    slopes = np.zeros(1)
+    if k > 1:
+        slopes = np.abs(np.diff(tf.points[:, 1:], axis=0) / np.diff(tf.points[:, 0])[:, None])
     tol = 1e-6 + 2e-5 * slopes.max()
     assert np.abs(np.array(a) - a_ref).max() <= tol
     assert np.abs(np.array(c).T - rgb_ref).max() <= tol

@@ -24,7 +24,7 @@ def _random_rays(rng, n, grid):
 
 
 def _run(grid, opts, o, d):
-    C, T = march(grid, opts, mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)),
+    C, T, _ = march(grid, opts, mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)),
                  mi.Float(np.inf), True)
     return (None if C is None else np.array(C, dtype=np.float64).T), np.array(T, dtype=np.float64)
 

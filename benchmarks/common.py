@@ -1,0 +1,94 @@
+"""Shared pieces of the benchmarks: volumes, scenes, timing."""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+
+def sphere_density(n: int = 256):
+    """A smooth sphere-like density in [0, 1] with gentle ripples (float32, n^3)."""
+    import numpy as np
+
+    c = (np.arange(n, dtype=np.float32) + 0.5) / n - 0.5
+    z, y, x = np.meshgrid(c, c, c, indexing="ij", sparse=True)
+    r = np.sqrt(x * x + y * y + z * z)
+    ripple = 0.08 * np.sin(40 * x) * np.sin(40 * y) * np.sin(40 * z)
+    return np.clip(1.0 - (r / 0.42) ** 2 + ripple, 0.0, 1.0).astype(np.float32)
+
+
+BENCH_TF = "0 0 0 0 0; 0.15 0.2 0.3 0.8 0.02; 0.5 0.9 0.6 0.3 0.1; 0.9 1 1 0.9 0.5; 1 1 1 1 0.7"
+
+
+def volume_scene(data, *, res=512, integrator=None, env=True):
+    """A scene dict: the grid in [-1, 1]^3 seen by a perspective camera."""
+    import mitsuba as mi
+    import numpy as np
+
+    T = mi.ScalarTransform4f()
+    d = {
+        "type": "scene",
+        "integrator": integrator or {"type": "raycast"},
+        "sensor": {
+            "type": "perspective",
+            "fov": 32,
+            "to_world": T.look_at(origin=[2.2, 1.6, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+            "sampler": {"type": "independent", "sample_count": 1},
+        },
+        "cube": {
+            "type": "cube",
+            "bsdf": {"type": "null"},
+            "interior": {
+                "type": "heterogeneous",
+                "albedo": 0.0,
+                "sigma_t": {
+                    "type": "gridvolume",
+                    "data": mi.TensorXf(np.asarray(data, dtype=np.float32)[..., None]),
+                    "to_world": T.translate([-1, -1, -1]).scale(2),
+                },
+            },
+        },
+    }
+    if env:
+        d["env"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.1, 0.1, 0.12]}}
+    return d
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
+
+
+def git_rev() -> str:
+    try:
+        return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True).strip()
+    except Exception:
+        return "unknown"
+
+
+def timed(fn, repeat: int):
+    """(first-call seconds, list of later-call seconds)."""
+    t0 = time.perf_counter()
+    fn()
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return first, times

@@ -1,0 +1,13 @@
+"""Independent batches of renders, the input of :mod:`rcq.analysis.stats`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..scene import render
+
+
+def render_batches(scene, integrator, batches: int, spp: int, seed0: int = 0) -> np.ndarray:
+    """(batches, H, W, C) float64: ``batches`` renders with seeds seed0, seed0+1, ..."""
+    out = [render(scene, integrator=integrator, spp=spp, seed=seed0 + k) for k in range(batches)]
+    return np.stack(out).astype(np.float64)[..., :3]

@@ -1,0 +1,117 @@
+r"""Statistical agreement of two renderers from independent batches.
+
+Each renderer gives B independent images (batches) of the same scene. Per
+pixel and channel, Welch's statistic
+
+.. math::
+
+    t = \frac{\bar x_a - \bar x_b}{\sqrt{s_a^2/B_a + s_b^2/B_b}}
+
+follows Student's t with the Welch-Satterthwaite degrees of freedom under the
+hypothesis that both have the same expectation. Three tests, each at level
+``alpha``:
+
+* **per pixel**: the smallest two-sided p-value, Šidák-corrected for the
+  number of pixels tested, :math:`p = 1 - (1 - p_{min})^N` (a local bias);
+* **sum of squares**: :math:`\sum t^2` against its null mean and variance
+  (each :math:`t^2 \sim F(1, \nu)`), a normal approximation over many
+  pixels (a broad, small bias that no single pixel shows);
+* **image mean**: the mean over the image of each batch, a t-test on those
+  (a global bias).
+
+Channels are averaged first (a pixel's channels are strongly correlated,
+often exactly proportional, which would make the sum of squares count one
+pixel three times). Pixels where both variances are zero are compared exactly and skipped
+when equal.
+
+``floor``: a Monte Carlo estimator whose samples take few values (volpath
+with albedo 0 returns ``L_env`` or 0 per sample) shows a sample variance of 0
+in a pixel where the rare outcome never happened, although its true variance
+is not 0; t would then be unbounded. ``floor`` is the smallest step one
+sample can make in the reference's mean (e.g. ``L_max / total spp``); its
+square is added to every standard error squared.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy import stats
+
+
+@dataclass
+class Agreement:
+    passed: bool
+    p_pixel: float  # Šidák-corrected min p over pixels
+    p_sumsq: float
+    p_mean: float
+    max_abs_t: float
+    pixels: int
+    alpha: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def __str__(self) -> str:
+        verdict = "agree" if self.passed else "DISAGREE"
+        return (
+            f"{verdict}: p(pixel, Sidak)={self.p_pixel:.3g}, p(sum t^2)={self.p_sumsq:.3g}, "
+            f"p(image mean)={self.p_mean:.3g}, max|t|={self.max_abs_t:.2f} over {self.pixels} values "
+            f"(level {self.alpha})"
+        )
+
+
+def welch_t(a: np.ndarray, b: np.ndarray, floor: float = 0.0):
+    """Per-element Welch t and degrees of freedom of batch stacks (B, ...)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    na, nb = a.shape[0], b.shape[0]
+    va = a.var(axis=0, ddof=1) / na
+    vb = b.var(axis=0, ddof=1) / nb
+    se2 = va + vb + floor**2
+    diff = a.mean(axis=0) - b.mean(axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = diff / np.sqrt(se2)
+        dof = np.maximum(se2**2 / (va**2 / (na - 1) + vb**2 / (nb - 1)), min(na, nb) - 1)
+    return t, dof, diff, se2
+
+
+def agreement(
+    a: np.ndarray, b: np.ndarray, alpha: float = 0.01, floor: float = 0.0
+) -> tuple[Agreement, np.ndarray]:
+    """Do batch stacks ``a`` and ``b`` (B, H, W[, C]) share their expectation?
+
+    Returns the verdict and the t image (H, W) (0 where both are exact).
+    """
+    if a.shape[0] < 2 or b.shape[0] < 2:
+        raise ValueError("agreement: each side needs at least 2 batches")
+    if a.ndim == 4:
+        a, b = a.mean(axis=-1), b.mean(axis=-1)
+    t, dof, diff, se2 = welch_t(a, b, floor)
+    exact = se2 == 0
+    mismatch_exact = bool(np.any(exact & (np.abs(diff) > 1e-6)))
+    use = ~exact
+    n = int(use.sum())
+    t_img = np.where(use, t, 0.0)
+    if n == 0:
+        return Agreement(not mismatch_exact, 1.0, 1.0, 1.0, 0.0, 0, alpha), t_img
+    tt, nu = t[use], np.clip(dof[use], 1.0, 1e6)
+    p = 2.0 * stats.t.sf(np.abs(tt), nu)
+    p_min = float(p.min())
+    p_pixel = float(-np.expm1(n * np.log1p(-p_min))) if p_min < 1 else 1.0
+    # sum of t^2: E[F(1,nu)] = nu/(nu-2), Var = 2 nu^2 (nu-1) / ((nu-2)^2 (nu-4)).
+    nu_c = np.maximum(nu, 4.5)
+    mean = nu_c / (nu_c - 2)
+    var = 2 * nu_c**2 * (nu_c - 1) / ((nu_c - 2) ** 2 * (nu_c - 4))
+    z = (np.sum(tt**2) - mean.sum()) / np.sqrt(var.sum())
+    p_sumsq = float(stats.norm.sf(z))
+    ma = np.asarray(a, dtype=np.float64).reshape(a.shape[0], -1).mean(axis=1)
+    mb = np.asarray(b, dtype=np.float64).reshape(b.shape[0], -1).mean(axis=1)
+    tm, dofm, _, se2m = welch_t(ma, mb)
+    p_mean = 1.0 if se2m == 0 else float(2.0 * stats.t.sf(abs(float(tm)), max(float(dofm), 1.0)))
+    passed = (not mismatch_exact) and min(p_pixel, p_sumsq, p_mean) > alpha
+    return (
+        Agreement(passed, p_pixel, p_sumsq, p_mean, float(np.abs(tt).max()), n, alpha),
+        t_img,
+    )

@@ -1,0 +1,57 @@
+"""The rcq command line."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+from rcq import cli, io
+from rcq.scene import load_scene, render
+from tests.conftest import ROOT, scene_path
+
+
+def test_render_writes_exr_that_reads_back_equal(tmp_path, capsys):
+    out = tmp_path / "img.exr"
+    rc = cli.main(["render", scene_path("absorb.xml"), "-o", str(out), "-D", "res=20", "--spp", "2"])
+    assert rc == 0
+    assert "rendered" in capsys.readouterr().out
+    got = io.read_exr(str(out))
+    expected = render(load_scene(scene_path("absorb.xml"), res=20), spp=2, seed=0)
+    np.testing.assert_array_equal(got, expected)
+    assert os.path.getsize(tmp_path / "img.png") > 100
+    assert not [p for p in os.listdir(tmp_path) if p.startswith(".rcq-")]  # no temp files left
+
+
+def test_render_errors_are_one_line(tmp_path, capsys):
+    rc = cli.main(["render", scene_path("absorb.xml"), "-o", str(tmp_path / "x.exr"),
+                   "-D", "integrator=raycast", "--spp", "0"])
+    assert rc == 2 and "--spp must be a positive integer" in capsys.readouterr().err
+    rc = cli.main(["render", scene_path("layers.xml"), "-o", str(tmp_path / "x.exr"), "-D", "f=0.1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("rcq: error: raycast: 'samples_per_voxel' must lie in [0.5, 64]")
+    assert not (tmp_path / "x.exr").exists()
+
+
+def _run_cli(env_path):
+    env = dict(os.environ, DRJIT_LIBLLVM_PATH=env_path)
+    return subprocess.run(
+        [sys.executable, "-m", "rcq.cli", "render", scene_path("absorb.xml"), "-o", "/tmp/never.exr"],
+        capture_output=True, text=True, env=env, cwd=ROOT, timeout=120,
+    )
+
+
+def test_missing_libllvm_gives_advice_not_abort():
+    proc = _run_cli("/nonexistent/libLLVM.so.19")
+    assert proc.returncode == 2, proc.stderr
+    assert "apt-get install libllvm19" in proc.stderr and "DRJIT_LIBLLVM_PATH" in proc.stderr
+
+
+def test_old_libllvm_is_refused_before_it_can_abort():
+    old = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"
+    if not os.path.exists(old):
+        old = "/tmp/libLLVM-15.so.1"
+        open(old, "wb").close()
+    proc = _run_cli(old)
+    assert proc.returncode == 2, proc.stderr  # not -6 (SIGABRT)
+    assert "libLLVM 15" in proc.stderr and "apt-get install libllvm19" in proc.stderr
