@@ -25,8 +25,14 @@ the environment emitter is seen through the volume.
 
  * - order
    - |string|
-   - Classification order: ``post`` resamples the data, then classifies
-     (Default: ``post``)
+   - Classification order: ``post`` resamples the data, then classifies;
+     ``pre`` classifies every voxel (RGBA grid, 16 bytes per voxel, rebuilt
+     when the TF changes), then resamples colour and opacity (Default: ``post``)
+ * - interpolation
+   - |string|
+   - With ``order="pre"``: ``trilinear`` (colour and opacity interpolated) or
+     ``goss`` (opacity-weighted colour, normalised; opacity trilinear)
+     (Default: ``trilinear``)
  * - samples_per_voxel
    - |float|
    - f, uniform samples per voxel length h (the smallest voxel edge), from
@@ -59,7 +65,7 @@ the environment emitter is seen through the volume.
 """
 
 KNOWN = {
-    "order", "samples_per_voxel", "termination", "tf", "tf_points", "tf_lo", "tf_hi",
+    "order", "interpolation", "samples_per_voxel", "termination", "tf", "tf_points", "tf_lo", "tf_hi",
     "tf_color", "tf_alpha", "tf_outside_color",
 }
 
@@ -128,6 +134,7 @@ def options_from_props(props) -> RaycastOptions:
         )
     return RaycastOptions(
         order=props.get("order", "post"),
+        interpolation=props.get("interpolation", "trilinear"),
         samples_per_voxel=props.get("samples_per_voxel", 2.0),
         termination=props.get("termination", 1e-3),
         tf=transfer_function_from_props(props),

@@ -1,5 +1,6 @@
 <!-- Self-occlusion (figs. 14-15): a flat bright region (density 1) next to an empty one
-     (density 0) whose voxels are classified with colour $empty and opacity 0. -->
+     (density 0) whose voxels are classified with colour $empty and opacity 0. Every
+     value above 0.001 is white, opacity rising linearly to 1 at value 1. -->
 <scene version="3.0.0">
     <default name="spp" value="4"/>
     <default name="res" value="64"/>
@@ -10,7 +11,7 @@
         <string name="order" value="$order"/>
         <float name="samples_per_voxel" value="$f"/>
         <string name="tf" value="linear"/>
-        <string name="tf_points" value="0 $empty 0; 1 1 1 1 1"/>
+        <string name="tf_points" value="0 $empty 0; 0.001 1 1 1 0.001; 1 1 1 1 1"/>
     </integrator>
 
     <sensor type="orthographic">

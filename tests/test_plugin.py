@@ -40,7 +40,7 @@ def test_json_tf_file_relative_to_scene(tmp_path):
     xml = open(scene_path("selfocc.xml")).read()
     xml = xml.replace("data/selfocc.vol", "grid.vol")
     xml = xml.replace('<string name="tf" value="linear"/>', '<string name="tf" value="tf.json"/>')
-    xml = xml.replace('<string name="tf_points" value="0 $empty 0; 1 1 1 1 1"/>', "")
+    xml = xml.replace('<string name="tf_points" value="0 $empty 0; 0.001 1 1 1 0.001; 1 1 1 1 1"/>', "")
     (tmp_path / "s.xml").write_text(xml)
     scene = load_scene(str(tmp_path / "s.xml"))
     assert scene.integrator().options.tf.kind == "window"

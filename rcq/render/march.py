@@ -59,6 +59,30 @@ def _local_ray(grid: Grid, o, d):
     return a, b, hit, t_near, t_far
 
 
+def _post_classifier(tex, tf):
+    """Resample the data, then classify: (colour, alpha) at p."""
+
+    def classify(p):
+        return tf.eval(tex.eval(p)[0])
+
+    return classify
+
+
+def _pre_classifier(rgba_tex, interpolation: str):
+    """Resample the pre-classified RGBA grid: (colour, alpha) at p."""
+
+    def classify(p):
+        r, g, b, alpha = rgba_tex.eval(p)
+        if interpolation == "goss":
+            # sum w_i a_i c_i / sum w_i a_i; where every neighbour has a = 0
+            # the sample has no opacity and its colour does not matter: 0.
+            inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
+            return mi.Color3f(r * inv, g * inv, b * inv), alpha
+        return mi.Color3f(r, g, b), alpha
+
+    return classify
+
+
 @dr.syntax
 def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active):
     """Composite along rays ``o + t d``; returns ``(C or None, T, steps)``.
@@ -81,7 +105,13 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active):
     tex = grid.texture
     # Only plain callables and Dr.Jit values may be read inside the loop:
     # dataclasses there would become (checked) loop state.
-    classify = opts.tf.eval if opts.tf is not None else None
+    if opts.tf is None:
+        classify = None
+    elif opts.order == "post":
+        classify = _post_classifier(tex, opts.tf)
+    else:
+        classify = _pre_classifier(grid.classified_texture(opts.tf, opts.interpolation),
+                                   opts.interpolation)
     with_color = classify is not None
     stop = opts.termination > 0.0
     tau_stop = dr.opaque(mi.Float, float(-np.log(opts.termination)) if stop else 0.0)
@@ -93,13 +123,12 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active):
         e = dr.select(i + 1.0 >= n, t1, dr.minimum(dr.fma(i + 1.0, dt, t0), t1))
         length = e - s
         p = a + b * (0.5 * (s + e))
-        v = tex.eval(p)[0]
         if with_color:
-            color, alpha = classify(v)
+            color, alpha = classify(p)
             tau = neg_log1m(alpha) * (length * inv_h)
         else:
             color = None
-            tau = dr.maximum(v, 0.0) * sigma_scale * length
+            tau = dr.maximum(tex.eval(p)[0], 0.0) * sigma_scale * length
         acc = ftb_step(acc, tau, color)
         i += 1.0
         active &= i < n

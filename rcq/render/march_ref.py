@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .options import RaycastOptions
-from .volume import trilinear_ref
+from .volume import classify_grid_ref, trilinear_ref
 
 
 def unit_box_interval_ref(a: np.ndarray, b: np.ndarray):
@@ -57,16 +57,21 @@ def march_ref(data, to_local, voxel_length, scale, opts: RaycastOptions, o, d, m
     tau_acc = np.zeros(N)
     tau_stop = -np.log(opts.termination) if opts.termination > 0 else np.inf
     live = n > 0
+    rgba = None
+    if opts.tf is not None and opts.order == "pre":
+        rgba = classify_grid_ref(data, opts.tf, opts.interpolation)
     for i in range(int(n.max(initial=0))):
         s = t0 + i * dt
         e = np.where(i + 1 >= n, t1, np.minimum(t0 + (i + 1) * dt, t1))
         length = e - s
         p = a + b * (0.5 * (s + e))[:, None]
-        v = trilinear_ref(data, p)
         if opts.tf is None:
-            tau = np.maximum(v, 0.0) * scale * length
+            tau = np.maximum(trilinear_ref(data, p), 0.0) * scale * length
         else:
-            rgb, alpha = opts.tf.eval_ref(v)
+            if rgba is None:
+                rgb, alpha = opts.tf.eval_ref(trilinear_ref(data, p))
+            else:
+                rgb, alpha = goss_or_trilinear_ref(rgba, p, opts.interpolation)
             with np.errstate(divide="ignore"):
                 tau = -np.log1p(-alpha) * length / voxel_length
             tau = np.where(live, tau, 0.0)
@@ -76,3 +81,18 @@ def march_ref(data, to_local, voxel_length, scale, opts: RaycastOptions, o, d, m
         tau_acc = tau_acc + tau
         live = live & (i + 1 < n) & (tau_acc < tau_stop)
     return (None if opts.tf is None else C), T
+
+
+def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str):
+    """float64 resampling of a pre-classified grid at unit-cube points p.
+
+    ``trilinear``: each channel interpolated. ``goss``: ``rgba`` holds the
+    opacity-weighted colour; colour = sum w a c / sum w a, 0 where sum w a = 0.
+    """
+    ch = [trilinear_ref(rgba[..., j], p) for j in range(4)]
+    alpha = ch[3]
+    rgb = np.stack(ch[:3], axis=-1)
+    if interpolation == "goss":
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rgb = np.where(alpha[..., None] > 0, rgb / alpha[..., None], 0.0)
+    return rgb, alpha

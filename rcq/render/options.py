@@ -13,7 +13,8 @@ from dataclasses import dataclass, replace
 from ..errors import OptionError
 from ..optics.transfer import TransferFunction
 
-ORDERS = ("post",)
+ORDERS = ("post", "pre")
+INTERPOLATIONS = ("trilinear", "goss")
 F_MIN, F_MAX = 0.5, 64.0
 
 
@@ -45,7 +46,11 @@ class RaycastOptions:
 
     Attributes:
         order: classification order; ``"post"`` resamples the data, then
-            classifies.
+            classifies; ``"pre"`` classifies every voxel into an RGBA grid,
+            then resamples colour and opacity (needs a TF).
+        interpolation: with ``order="pre"``: ``"trilinear"`` interpolates
+            colour and opacity; ``"goss"`` weights each neighbour's colour by
+            its opacity and normalises (opacity itself trilinear).
         samples_per_voxel: f, samples per voxel length (0.5 to 64).
         termination: early ray termination when the remaining transmittance
             drops below this (0 switches it off).
@@ -54,12 +59,24 @@ class RaycastOptions:
     """
 
     order: str = "post"
+    interpolation: str = "trilinear"
     samples_per_voxel: float = 2.0
     termination: float = 1e-3
     tf: TransferFunction | None = None
 
     def __post_init__(self):
         _choice("order", self.order, ORDERS)
+        _choice("interpolation", self.interpolation, INTERPOLATIONS)
+        if self.order == "post" and self.interpolation != "trilinear":
+            raise OptionError(
+                f"raycast: interpolation={self.interpolation!r} needs order='pre' (with order='post' "
+                "the data is interpolated before classification, so there is no colour to weight)"
+            )
+        if self.order == "pre" and self.tf is None:
+            raise OptionError(
+                "raycast: order='pre' classifies voxels with a transfer function; set 'tf' "
+                "(physical mode, tf='none', has nothing to pre-classify)"
+            )
         object.__setattr__(
             self,
             "samples_per_voxel",

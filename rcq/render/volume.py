@@ -19,6 +19,7 @@ hold. The check below guards the parse.
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass, field
 
@@ -39,6 +40,7 @@ class Grid:
     albedo: float | None = 0.0  # constant albedo, None if not constant
     shape_id: str = ""
     texture: object = field(default=None, repr=False)
+    _classified: dict = field(default_factory=dict, repr=False)
 
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -71,6 +73,34 @@ class Grid:
             tensor, use_accel=False, filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp
         )
         return self.texture
+
+
+    def classified_texture(self, tf, interpolation: str):
+        """The pre-classified RGBA grid as a 4-channel texture (cached per TF).
+
+        ``trilinear``: channels (r, g, b, alpha) per voxel. ``goss``: the
+        opacity-weighted colour (alpha r, alpha g, alpha b, alpha), so that one
+        trilinear lookup yields sum w_i alpha_i c_i and sum w_i alpha_i, whose
+        ratio is Goss's colour. Classification is done in float64 by the TF's
+        twin and stored in float32: 16 bytes per voxel.
+        """
+        key = (json.dumps(tf.to_json(), sort_keys=True), interpolation)
+        if key not in self._classified:
+            self._classified.clear()  # keep one: a 512^3 RGBA grid is 2 GiB
+            rgba = classify_grid_ref(self.data, tf, interpolation)
+            self._classified[key] = mi.Texture3f(
+                mi.TensorXf(rgba.astype(np.float32)), use_accel=False,
+                filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp,
+            )
+        return self._classified[key]
+
+
+def classify_grid_ref(data: np.ndarray, tf, interpolation: str) -> np.ndarray:
+    """(Z, Y, X, 4) float64 RGBA of every voxel; premultiplied for ``goss``."""
+    rgb, alpha = tf.eval_ref(data)
+    if interpolation == "goss":
+        rgb = rgb * alpha[..., None]
+    return np.concatenate([rgb, alpha[..., None]], axis=-1)
 
 
 _MATRIX_RE = re.compile(

@@ -29,8 +29,15 @@ def _run(grid, opts, o, d):
     return (None if C is None else np.array(C, dtype=np.float64).T), np.array(T, dtype=np.float64)
 
 
-@pytest.mark.parametrize("mode", ["physical", "linear", "window"])
-def test_march_matches_twin(rng, mode):
+@pytest.mark.parametrize("mode, order, interpolation", [
+    ("physical", "post", "trilinear"),
+    ("linear", "post", "trilinear"),
+    ("window", "post", "trilinear"),
+    ("linear", "pre", "trilinear"),
+    ("linear", "pre", "goss"),
+    ("window", "pre", "goss"),
+])
+def test_march_matches_twin(rng, mode, order, interpolation):
     shape = tuple(int(s) for s in rng.integers(2, 10, 3))
     data = rng.uniform(0, 1, shape).astype(np.float32)
     T4 = (mi.ScalarTransform4f().rotate(rng.normal(size=3).tolist(), float(rng.uniform(0, 90)))
@@ -42,7 +49,8 @@ def test_march_matches_twin(rng, mode):
         "window": WindowTF(0.4, 0.6, color=(1, 0.5, 0.2), alpha=0.6),
     }[mode]
     f = float(rng.choice([0.5, 1.0, 2.7, 8.0]))
-    opts = RaycastOptions(samples_per_voxel=f, termination=0.0, tf=tf)
+    opts = RaycastOptions(order=order, interpolation=interpolation, samples_per_voxel=f,
+                          termination=0.0, tf=tf)
     o, d = _random_rays(rng, 2000, grid)
     C, T = _run(grid, opts, o, d)
     C_ref, T_ref = march_ref(grid.data, grid.to_local, grid.voxel_length, grid.scale, opts, o, d)
@@ -53,7 +61,7 @@ def test_march_matches_twin(rng, mode):
     # 1e-6 shift of a value across its edge into a whole sample, so that mode
     # compares the fraction of rays that differ.
     dT = np.abs(T - T_ref)
-    if mode == "window":
+    if mode == "window" and order == "post":
         assert np.mean(dT > 1e-4) < 0.01
     else:
         for err in (dT, None if C is None else np.abs(C - C_ref).max(axis=1)):
@@ -93,3 +101,35 @@ def test_box_interval_grazing_and_axis_parallel(rng):
     both = hit & hit_ref
     np.testing.assert_allclose(np.array(tn)[both], tn_ref[both], rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.array(tf)[both], tf_ref[both], rtol=1e-5, atol=1e-5)
+
+
+def test_goss_twin_on_random_neighbourhoods(rng):
+    """Goss resampling of one cell: kernel against the float64 formula.
+
+    Includes cells whose eight opacities are all 0 (no division by zero:
+    colour 0, opacity 0) and cells with a single opaque corner.
+    """
+    from rcq.render.march import _pre_classifier
+    from rcq.render.march_ref import goss_or_trilinear_ref
+
+    rgba = rng.uniform(0, 1, (2, 2, 2, 4))
+    rgba[..., 3] = np.where(rng.uniform(size=(2, 2, 2)) < 0.5, 0.0, rgba[..., 3])
+    cases = [rgba, np.concatenate([rgba[..., :3], np.zeros((2, 2, 2, 1))], -1)]
+    one = np.zeros((2, 2, 2, 4))
+    one[1, 0, 1] = [1.0, 0.5, 0.25, 1.0]
+    cases.append(one)
+    for case in cases:
+        pre = case.copy()
+        pre[..., :3] *= pre[..., 3:]  # the stored, opacity-weighted form
+        tex = mi.Texture3f(mi.TensorXf(pre.astype(np.float32)), use_accel=False)
+        p = rng.uniform(0.25, 0.75, (500, 3))  # inside the cell between the 8 centres
+        c, a = _pre_classifier(tex, "goss")(mi.Point3f(*p.T.astype(np.float32)))
+        c_ref, a_ref = goss_or_trilinear_ref(pre, p, "goss")
+        c = np.array(c).T
+        assert np.isfinite(c).all()
+        assert np.abs(np.array(a) - a_ref).max() < 1e-6
+        # Where the interpolated opacity is tiny the ratio is ill-conditioned
+        # in float32; compare where it is above 1e-4.
+        ok = a_ref > 1e-4
+        assert np.abs(c[ok] - c_ref[ok]).max(initial=0.0) < 1e-4
+        assert np.all(c[a_ref == 0] == 0)

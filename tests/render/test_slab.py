@@ -39,6 +39,21 @@ def test_emissive_slab_tf(f):
     assert np.abs(img - expected).max() < 1e-5
 
 
+@pytest.mark.parametrize("f", [0.5, 1.7, 32.0])
+def test_emissive_slab_tf_anisotropic(f):
+    # Grid (X, Y, Z) = (3, 5, 7) on a box 1.2 x 2 x 3: voxel edges 0.4, 0.4,
+    # 3/7, so h = 0.4 (the smallest edge) and the slab along z, d = 3 thick,
+    # is d/h = 7.5 voxel lengths: T = (1 - alpha)^7.5.
+    alpha, c = 0.3, np.array([0.2, 0.9, 0.4])
+    tf = {"type": "raycast", "samples_per_voxel": f, "termination": 0.0, "tf": "linear",
+          "tf_points": f"0 {c[0]} {c[1]} {c[2]} {alpha}; 10 {c[0]} {c[1]} {c[2]} {alpha}"}
+    to_world = mi.ScalarTransform4f().scale([0.6, 1.0, 1.5])
+    img = _render(grid_scene(np.full((7, 5, 3), 5.0), integrator=tf, to_world=to_world, env=BG))
+    T = (1 - alpha) ** 7.5
+    expected = c * (1 - T) + np.array(BG) * T
+    assert np.abs(img - expected).max() < 1e-5
+
+
 @pytest.mark.parametrize("f", [0.5, 2.0, 32.0])
 def test_absorbing_slab_physical_anisotropic(f):
     # Non-cubic grid (X, Y, Z) = (3, 5, 7) on a box scaled to 1.2 x 2 x 3:
@@ -64,3 +79,22 @@ def test_early_termination_bounds_the_error():
     integ = {"type": "raycast", "samples_per_voxel": 2.0, "termination": 1e-3}
     img = _render(grid_scene(np.full((8, 8, 8), 10.0), integrator=integ, env=[1, 1, 1]))
     assert np.all(img >= 0) and np.all(img < 1e-3)
+
+
+def test_envmap_background_seen_through_volume():
+    # An envmap behind a slab of T = exp(-1): each pixel is T times the
+    # envmap's radiance in its direction, which Mitsuba's own emitter gives.
+    import drjit as dr
+
+    rng = np.random.default_rng(0)
+    bitmap = mi.Bitmap(rng.uniform(0.2, 1.0, (16, 32, 3)).astype(np.float32))
+    d = grid_scene(np.full((4, 4, 4), 0.5), integrator={"type": "raycast", "termination": 0.0},
+                   res=(6, 6))
+    d["env"] = {"type": "envmap", "bitmap": bitmap}
+    scene = mi.load_dict(d)
+    img = np.array(mi.render(scene, spp=1, seed=3), dtype=np.float64)
+    # Orthographic camera looking down -z: every ray has direction (0, 0, -1).
+    si = dr.zeros(mi.SurfaceInteraction3f, 1)
+    si.wi = mi.Vector3f(0, 0, 1)
+    L = np.array(scene.environment().eval(si), dtype=np.float64).ravel()
+    assert np.abs(img - np.exp(-1.0) * L).max() < 1e-5
