@@ -60,7 +60,7 @@ def test_self_occlusion_trilinear_darkens_goss_matches_post():
     assert band.sum() > 20
     err_tri = np.abs(tri - post)[band].mean()
     err_goss = np.abs(goss - post)[band].mean()
-    print(f"band {band.sum()} px: mean |pre/trilinear - post| {err_tri:.4f}, |pre/goss - post| {err_goss:.4f}")
+    print(f"band {band.sum()} px: |pre/trilinear - post| {err_tri:.4f}, |pre/goss - post| {err_goss:.4f}")
     assert tri[band].mean() < post[band].mean() - 0.02  # darkening
     assert err_goss < 0.25 * err_tri
 
