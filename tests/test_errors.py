@@ -19,7 +19,10 @@ def _load(props):
 @pytest.mark.parametrize(
     "props, words",
     [
-        ({"order": "prr"}, "'order' must be one of 'post' (got 'prr')"),
+        ({"order": "prr"}, "'order' must be one of 'post', 'pre' (got 'prr')"),
+        ({"interpolation": "goss"}, "interpolation='goss' needs order='pre'"),
+        ({"order": "pre"}, "order='pre' classifies voxels with a transfer function"),
+        ({"interpolation": "cubic"}, "'interpolation' must be one of 'trilinear', 'goss'"),
         ({"samples_per_voxel": 0.0}, "'samples_per_voxel' must lie in [0.5, 64]"),
         ({"samples_per_voxel": -1.0}, "'samples_per_voxel' must lie in [0.5, 64]"),
         ({"samples_per_voxel": 65.0}, "'samples_per_voxel' must lie in [0.5, 64]"),
