@@ -78,7 +78,8 @@ def main(argv=None) -> int:
         "baseline_msamples_per_s": base_rate,
         "rate_vs_baseline": samples / per_frame / 1e6 / base_rate,
     }
-    print(f"{args.order}/{args.interpolation}, {args.n}^3 grid, {args.res}^2 image, f={args.f}: first frame {first:.3f} s (with compilation), "
+    print(f"{args.order}/{args.interpolation}, {args.n}^3 grid, {args.res}^2 image, f={args.f}: "
+          f"first frame {first:.3f} s (with compilation), "
           f"then {per_frame:.3f} s/frame, {samples / 1e6:.1f} M samples, "
           f"{result['msamples_per_s']:.0f} M samples/s; plain Dr.Jit march (128^3, 256 steps) "
           f"{base_rate:.0f} M samples/s in the same run: ratio {result['rate_vs_baseline']:.2f}")
