@@ -45,8 +45,11 @@ def _llvm_variant():
 
 @pytest.fixture
 def rng(request):
-    """A fresh random generator per test; the seed is printed on failure."""
-    seed = int.from_bytes(os.urandom(4), "little")
+    """A fresh random generator per test; the seed is printed on failure.
+
+    Set RCQ_SEED to replay a failure.
+    """
+    seed = int(os.environ.get("RCQ_SEED") or int.from_bytes(os.urandom(4), "little"))
     print(f"random seed for {request.node.name}: {seed}")
     return np.random.default_rng(seed)
 
