@@ -25,6 +25,9 @@ def atomic_path(path: str, suffix: str):
     os.close(fd)
     try:
         yield tmp
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; images are ordinary files
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
