@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from rcq.optics.transfer import LinearTF, WindowTF
-from rcq.render.march import march, unit_box_interval
+from rcq.render.march import _local_ray, march, unit_box_interval
 from rcq.render.march_ref import march_ref, unit_box_interval_ref
 from rcq.render.options import RaycastOptions
 from rcq.render.volume import find_grid
@@ -31,12 +31,16 @@ def _run(grid, opts, o, d):
 
 
 def _interval_gap(grid, o, d):
-    """|t0 - t0_ref| + |t1 - t1_ref| of the box interval, float32 against float64."""
+    """|t0 - t0_ref| + |t1 - t1_ref|: the kernel's box interval against float64's.
+
+    The kernel's interval comes from its own float32 transform of the ray
+    (``_local_ray``), so that the rounding of a tiny direction component of a
+    ray that runs along a face shows up here.
+    """
+    _, _, _, tn, tf = _local_ray(grid, mi.Point3f(*o.T.astype(np.float32)),
+                                 mi.Vector3f(*d.T.astype(np.float32)))
     M = grid.to_local
-    a = o @ M[:3, :3].T + M[:3, 3]
-    b = d @ M[:3, :3].T
-    _, tn, tf = unit_box_interval(mi.Point3f(*a.T.astype(np.float32)), mi.Vector3f(*b.T.astype(np.float32)))
-    _, tn_ref, tf_ref = unit_box_interval_ref(a, b)
+    _, tn_ref, tf_ref = unit_box_interval_ref(o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T)
     with np.errstate(invalid="ignore"):
         gap = np.abs(np.maximum(np.array(tn), 0) - np.maximum(tn_ref, 0)) + np.abs(np.array(tf) - tf_ref)
     return np.nan_to_num(gap, nan=0.0, posinf=0.0)
@@ -66,30 +70,30 @@ def test_march_matches_twin(rng, mode, order, interpolation):
                           termination=0.0, tf=tf)
     o, d = _random_rays(rng, 2000, grid)
     C, T, steps = _run(grid, opts, o, d)
+    if tf is None:
+        sigma_max = grid.scale * float(data.max())
+    else:
+        alpha_max = float(tf.eval_ref(np.linspace(0, 1, 1001))[1].max())
+        sigma_max = -np.log1p(-min(alpha_max, 1 - 1e-7)) / grid.voxel_length
     C_ref, T_ref = march_ref(grid.data, grid.to_local, grid.voxel_length, grid.scale, opts, o, d)
-    # Sources of difference: float32 ray positions (entry points carry
-    # ~3e-7 world units of rounding at distance 3; times a data gradient of up
-    # to 1/h ~ 10 and a TF slope of a few, that is 1e-5 per sample on the
-    # worst rays, summed over a ray's samples below 1e-4) and float32
-    # rounding of the sums. The window TF turns a
-    # 1e-6 shift of a value across its edge into a whole sample, so that mode
-    # compares the fraction of rays that differ.
+    # Sources of difference: where the ray meets the box (below), float32
+    # sample positions and float32 rounding of the sums. The window TF
+    # turns a 1e-6 shift of a value across its edge into a whole sample, so
+    # that mode compares the fraction of rays that differ.
     dT = np.abs(T - T_ref)
     if mode == "window" and order == "post":
         assert np.mean(dT > 1e-4) < 0.01
     else:
         for err in (dT, None if C is None else np.abs(C - C_ref).max(axis=1)):
             if err is not None:
-                # Grazing rays: their exit distance (1 - a)/b with a tiny b is
-                # ill-conditioned in float32, so the segment lengths differ
-                # from the twin's; there only a loose bound is meaningful.
-                well = _interval_gap(grid, o, d) < 1e-5
-                # Open question (see the issue notes): about one ray in a few
-                # thousand, not grazing, differs by up to ~5e-4; until it is
-                # explained the tail is bounded separately.
-                assert np.quantile(err[well], 0.999) < 1e-4
-                assert np.quantile(err, 0.99) < 1e-5
-                assert err.max() < 2e-3
+                # Moving a ray's entry or exit by dt changes its result by at
+                # most sigma_max * dt (sigma_max: the largest extinction per
+                # world unit; colours <= 1). The kernel's interval carries the
+                # float32 rounding of its own ray transform, which for rays
+                # running along a face (entry -a/b with a tiny b) is far
+                # larger than elsewhere: so the bound is 2e-5 plus twice that.
+                gap = _interval_gap(grid, o, d)
+                assert np.all(err <= 2e-5 + 2.0 * sigma_max * gap), np.max(err - 2 * sigma_max * gap)
                 assert np.quantile(err, 0.99) < 1e-5
 
 
