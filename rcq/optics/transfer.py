@@ -108,18 +108,19 @@ class LinearTF:
             c = mi.Color3f(op(pts[0, 1]), op(pts[0, 2]), op(pts[0, 3]))
             return c + 0.0 * v, op(pts[0, 4]) + 0.0 * v
         slopes = np.diff(pts[:, 1:], axis=0) / np.diff(pts[:, 0])[:, None]
+        slopes = np.vstack([slopes, np.zeros((1, 4))])  # constant past the last point
+        X = [op(x) for x in pts[:, 0]]
+        Cs = [[op(c) for c in row] for row in pts[:, 1:]]
+        S = [[op(c) for c in row] for row in slopes]
         # Select, per sample, the segment [x_k, x_k+1) it falls into; below
         # the first point the first value holds, above the last the last.
-        x_sel = op(pts[0, 0])
-        c_sel = [op(pts[0, j]) for j in range(1, 5)]
-        s_sel = [mi.Float(0.0)] * 4
+        x_sel, c_sel, s_sel = X[0], list(Cs[0]), [mi.Float(0.0)] * 4
         for k in range(K):
-            m = v >= op(pts[k, 0])
-            x_sel = dr.select(m, op(pts[k, 0]), x_sel)
+            m = v >= X[k]
+            x_sel = dr.select(m, X[k], x_sel)
             for j in range(4):
-                c_sel[j] = dr.select(m, op(pts[k, j + 1]), c_sel[j])
-                s_k = slopes[k, j] if k < K - 1 else 0.0
-                s_sel[j] = dr.select(m, op(s_k), s_sel[j])
+                c_sel[j] = dr.select(m, Cs[k][j], c_sel[j])
+                s_sel[j] = dr.select(m, S[k][j], s_sel[j])
         dv = v - x_sel
         out = [dr.fma(s_sel[j], dv, c_sel[j]) for j in range(4)]
         # Rounding can push a steep segment a hair past its end values.
