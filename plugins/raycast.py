@@ -9,6 +9,7 @@ import mitsuba as mi
 
 from rcq.errors import OptionError
 from rcq.optics import transfer
+from rcq.optics.shade import Phong
 from rcq.render.integrate import VolumeRenderer
 from rcq.render.options import RaycastOptions
 
@@ -46,8 +47,23 @@ the environment emitter is seen through the volume.
    - Transfer function: ``none`` (physical mode: opacity from sigma_t and
      the medium's scale, no emission), ``linear`` (uses ``tf_points``),
      ``window`` (uses ``tf_lo``, ``tf_hi``, ``tf_color``, ``tf_alpha``,
-     ``tf_outside_color``), or the name of a JSON file (relative to the
+     ``tf_outside_color``), ``levoy`` (uses ``tf_iso``, ``tf_radius``,
+     ``tf_color``, ``tf_alpha``), or the name of a JSON file (relative to the
      scene file) (Default: ``none``)
+ * - shading
+   - |string|
+   - ``none`` (no gradient or lighting work in the kernel) or ``phong``:
+     two-sided Blinn-Phong with normals from the data gradient (central
+     differences; at the sample for ``post``, at the voxel for ``pre``), lit
+     by the scene's ``directional`` and ``point`` emitters (Default: ``none``)
+ * - ambient, diffuse, specular, shininess
+   - |float|
+   - Blinn-Phong coefficients (Default: 0.2, 0.7, 0.3, 32)
+ * - tf_iso, tf_radius
+   - |float|
+   - A ``levoy`` TF (2D: value and gradient magnitude, Levoy 1988): opacity
+     ``tf_alpha`` at the iso-value, falling to 0 at ``tf_radius`` voxels from
+     the iso-surface (Default radius: 1)
  * - tf_points
    - |string|
    - ``"v r g b a; v r g b a; ..."``: control points of a linear TF, values
@@ -65,7 +81,8 @@ the environment emitter is seen through the volume.
 """
 
 KNOWN = {
-    "order", "interpolation", "samples_per_voxel", "termination", "tf", "tf_points", "tf_lo", "tf_hi",
+    "order", "interpolation", "shading", "ambient", "diffuse", "specular", "shininess",
+    "tf_iso", "tf_radius", "samples_per_voxel", "termination", "tf", "tf_points", "tf_lo", "tf_hi",
     "tf_color", "tf_alpha", "tf_outside_color",
 }
 
@@ -88,7 +105,7 @@ def _color(props, name, default):
 def _float(props, name, default=None):
     if name not in props:
         if default is None:
-            raise OptionError(f"raycast: a 'window' TF needs '{name}'")
+            raise OptionError(f"raycast: this TF needs '{name}'")
         return default
     value = props.get(name)
     try:
@@ -119,10 +136,17 @@ def transfer_function_from_props(props):
             alpha=_float(props, "tf_alpha", 1.0),
             outside_color=_color(props, "tf_outside_color", [0.0, 0.0, 0.0]),
         )
+    if kind == "levoy":
+        return transfer.LevoyTF(
+            _float(props, "tf_iso"),
+            radius=_float(props, "tf_radius", 1.0),
+            color=_color(props, "tf_color", [1.0, 1.0, 1.0]),
+            alpha=_float(props, "tf_alpha", 1.0),
+        )
     if kind.endswith(".json"):
         return transfer.load(str(mi.file_resolver().resolve(kind)))
     raise OptionError(
-        f"raycast: 'tf' must be one of 'none', 'linear', 'window' or a .json file (got {kind!r})"
+        f"raycast: 'tf' must be one of 'none', 'linear', 'window', 'levoy' or a .json file (got {kind!r})"
     )
 
 
@@ -138,6 +162,13 @@ def options_from_props(props) -> RaycastOptions:
         samples_per_voxel=props.get("samples_per_voxel", 2.0),
         termination=props.get("termination", 1e-3),
         tf=transfer_function_from_props(props),
+        shading=props.get("shading", "none"),
+        phong=Phong(
+            ambient=_float(props, "ambient", 0.2),
+            diffuse=_float(props, "diffuse", 0.7),
+            specular=_float(props, "specular", 0.3),
+            shininess=_float(props, "shininess", 32.0),
+        ),
     )
 
 

@@ -45,7 +45,7 @@ def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
     integ = integrator if integrator is not None else scene.integrator()
     renderer = getattr(integ, "renderer", None)
     if renderer is not None:
-        renderer.grid(scene)  # raises SceneError before any kernel is traced
+        renderer.check(scene)  # raises SceneError before any kernel is traced
     film = scene.sensors()[sensor].film()
     size = film.crop_size()
     if size[0] == 0 or size[1] == 0:

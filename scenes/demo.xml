@@ -4,11 +4,13 @@
 <scene version="3.0.0">
     <default name="spp" value="4"/>
     <default name="res" value="512"/>
+    <default name="shading" value="none"/>
     <default name="f" value="2"/>
     <default name="integrator" value="raycast"/>
 
     <integrator type="$integrator">
         <float name="samples_per_voxel" value="$f"/>
+        <string name="shading" value="$shading"/>
         <string name="tf" value="linear"/>
         <string name="tf_points" value="0.00 0.0 0.0 0.0 0.0;
                                        0.12 0.1 0.2 0.6 0.0;
@@ -35,6 +37,12 @@
 
     <emitter type="constant">
         <rgb name="radiance" value="0.02, 0.025, 0.04"/>
+    </emitter>
+
+    <!-- lights the samples when shading="phong" -->
+    <emitter type="directional">
+        <vector name="direction" value="-0.4, -1, -0.6"/>
+        <rgb name="irradiance" value="1.0, 0.97, 0.9"/>
     </emitter>
 
     <shape type="cube">

@@ -3,6 +3,7 @@
 <scene version="3.0.0">
     <default name="spp" value="1"/>
     <default name="res" value="128"/>
+    <default name="shading" value="none"/>
     <default name="f" value="1"/>
     <default name="order" value="post"/>
     <default name="lo" value="49.5"/>
@@ -10,6 +11,7 @@
     <integrator type="raycast">
         <string name="order" value="$order"/>
         <float name="samples_per_voxel" value="$f"/>
+        <string name="shading" value="$shading"/>
         <string name="tf" value="window"/>
         <float name="tf_lo" value="$lo"/>
         <float name="tf_hi" value="$hi"/>
@@ -34,6 +36,12 @@
 
     <emitter type="constant">
         <rgb name="radiance" value="0.05, 0.06, 0.08"/>
+    </emitter>
+
+    <!-- lights the samples when shading="phong" -->
+    <emitter type="directional">
+        <vector name="direction" value="-0.4, -1, -0.6"/>
+        <rgb name="irradiance" value="1.0, 0.97, 0.9"/>
     </emitter>
 
     <shape type="cube">

@@ -7,6 +7,8 @@ function is evaluated as steeply as it is written):
   alpha)``, strictly increasing in value, constant beyond the ends.
 * :class:`WindowTF`: the report's rectangular classifier: ``color, alpha`` for
   ``lo <= value <= hi``, ``outside_color`` with opacity 0 elsewhere.
+* :class:`LevoyTF`: a 2D TF of value and gradient magnitude, Levoy's (1988)
+  iso-value contour opacity.
 
 Opacity is the opacity of one voxel length; the ray caster corrects it for
 the step (see :mod:`rcq.optics.opacity`). Colours and opacities lie in
@@ -65,6 +67,7 @@ class LinearTF:
 
     points: np.ndarray = field(repr=False)
     kind = "linear"
+    needs_gradient = False
 
     def __post_init__(self):
         try:
@@ -153,6 +156,7 @@ class WindowTF:
     alpha: float = 1.0
     outside_color: tuple = (0.0, 0.0, 0.0)
     kind = "window"
+    needs_gradient = False
 
     def __post_init__(self):
         for name in ("lo", "hi"):
@@ -193,7 +197,65 @@ class WindowTF:
                 "alpha": self.alpha, "outside_color": list(self.outside_color)}
 
 
-TransferFunction = LinearTF | WindowTF
+@dataclass(frozen=True)
+class LevoyTF:
+    """Levoy's (1988) iso-value contour classifier, a 2D TF of value and gradient.
+
+    .. math::
+
+        \\alpha(v, |g|) = \\alpha_v \\max\\Big(0,\\ 1 - \\frac{|v - v_{iso}|}{r\\,|g|}\\Big),
+
+    with :math:`|g|` the gradient magnitude per voxel length h (so r is a
+    thickness in voxels): a shell of constant thickness around the iso-surface
+    whatever the local slope. Where :math:`|g| = 0`, opacity
+    :math:`\\alpha_v` exactly at the iso-value and 0 elsewhere. Colour
+    constant.
+    """
+
+    iso: float
+    radius: float = 1.0
+    color: tuple = (1.0, 1.0, 1.0)
+    alpha: float = 1.0
+    kind = "levoy"
+    needs_gradient = True
+
+    def __post_init__(self):
+        if not (isinstance(self.iso, (int, float)) and math.isfinite(self.iso)):
+            raise OptionError(f"transfer function: levoy 'iso' must be a finite number (got {self.iso!r})")
+        if not (isinstance(self.radius, (int, float)) and math.isfinite(self.radius) and self.radius > 0):
+            raise OptionError(f"transfer function: levoy 'radius' must be > 0 voxels (got {self.radius!r})")
+        object.__setattr__(self, "color", tuple(_color3("color", self.color)))
+        object.__setattr__(self, "alpha", float(_check_unit("alpha", self.alpha)))
+        object.__setattr__(self, "iso", float(self.iso))
+        object.__setattr__(self, "radius", float(self.radius))
+
+    def max_alpha_in(self, lo: float, hi: float) -> float:
+        return self.alpha  # depends on the gradient too: conservatively the maximum
+
+    def eval(self, v, gmag):
+        op = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731
+        dist = dr.abs(v - op(self.iso))
+        width = op(self.radius) * gmag
+        frac = dr.select(width > 0.0, 1.0 - dist / dr.select(width > 0.0, width, 1.0),
+                         dr.select(dist == 0.0, 1.0, 0.0))
+        a = op(self.alpha) * dr.clip(frac, 0.0, 1.0)
+        return mi.Color3f(*(op(c) for c in self.color)) + 0.0 * v, a
+
+    def eval_ref(self, v, gmag):
+        v, gmag = np.asarray(v, dtype=np.float64), np.asarray(gmag, dtype=np.float64)
+        dist = np.abs(v - np.float32(self.iso))
+        width = self.radius * gmag
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = np.where(width > 0, 1.0 - dist / width, np.where(dist == 0, 1.0, 0.0))
+        a = self.alpha * np.clip(frac, 0.0, 1.0)
+        return np.broadcast_to(np.array(self.color), a.shape + (3,)), a
+
+    def to_json(self) -> dict:
+        return {"type": "levoy", "iso": self.iso, "radius": self.radius, "color": list(self.color),
+                "alpha": self.alpha}
+
+
+TransferFunction = LinearTF | WindowTF | LevoyTF
 
 
 def parse_points(text: str) -> np.ndarray:
@@ -226,9 +288,14 @@ def from_json(obj: dict) -> TransferFunction:
         if kind == "window":
             kw = {k: obj[k] for k in ("color", "alpha", "outside_color") if k in obj}
             return WindowTF(obj["lo"], obj["hi"], **kw)
+        if kind == "levoy":
+            kw = {k: obj[k] for k in ("radius", "color", "alpha") if k in obj}
+            return LevoyTF(obj["iso"], **kw)
     except KeyError as exc:
         raise OptionError(f"transfer function JSON of type {kind!r} lacks the key {exc}") from None
-    raise OptionError(f"transfer function 'type' must be one of 'linear', 'window' (got {kind!r})")
+    raise OptionError(
+        f"transfer function 'type' must be one of 'linear', 'window', 'levoy' (got {kind!r})"
+    )
 
 
 def load(path: str) -> TransferFunction:

@@ -12,6 +12,8 @@ import warnings
 import drjit as dr
 import mitsuba as mi
 
+from ..errors import SceneError
+from .lights import scene_lights, view_direction
 from .march import march
 from .options import RaycastOptions
 from .volume import Grid, find_grid
@@ -55,9 +57,27 @@ class VolumeRenderer:
                 )
         return self._grid
 
+    def check(self, scene) -> None:
+        """Raise the scene's problems (SceneError) before anything is traced."""
+        self.grid(scene)
+        if self.options.shading != "none" and not scene_lights(scene):
+            raise SceneError(
+                f"raycast: shading={self.options.shading!r} needs a 'directional' or 'point' "
+                "emitter in the scene (the environment does not light the shading model)"
+            )
+
     def sample(self, scene, ray, active=True):
         grid = self.grid(scene)
-        C, T, steps = march(grid, self.options, ray.o, ray.d, ray.maxt, active)
+        lights, view = (), (0.0, 0.0, 1.0)
+        if self.options.shading != "none":
+            lights = scene_lights(scene)
+            if not lights:
+                raise SceneError(
+                    f"raycast: shading={self.options.shading!r} needs a 'directional' or 'point' "
+                    "emitter in the scene (the environment does not light the shading model)"
+                )
+            view = view_direction(scene)
+        C, T, steps = march(grid, self.options, ray.o, ray.d, ray.maxt, active, lights, view)
         if self.count_samples:
             self.last_steps = steps
             dr.schedule(steps)

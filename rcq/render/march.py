@@ -24,6 +24,7 @@ import numpy as np
 
 from ..optics.composite import FrontToBack, ftb_step
 from ..optics.opacity import neg_log1m
+from .classify import make_classifier
 from .options import RaycastOptions
 from .volume import Grid
 
@@ -59,33 +60,13 @@ def _local_ray(grid: Grid, o, d):
     return a, b, hit, t_near, t_far
 
 
-def _post_classifier(tex, tf):
-    """Resample the data, then classify: (colour, alpha) at p."""
-
-    def classify(p):
-        return tf.eval(tex.eval(p)[0])
-
-    return classify
-
-
-def _pre_classifier(rgba_tex, interpolation: str):
-    """Resample the pre-classified RGBA grid: (colour, alpha) at p."""
-
-    def classify(p):
-        r, g, b, alpha = rgba_tex.eval(p)
-        if interpolation == "goss":
-            # sum w_i a_i c_i / sum w_i a_i; where every neighbour has a = 0
-            # the sample has no opacity and its colour does not matter: 0.
-            inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
-            return mi.Color3f(r * inv, g * inv, b * inv), alpha
-        return mi.Color3f(r, g, b), alpha
-
-    return classify
-
-
 @dr.syntax
-def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active):
+def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=(0.0, 0.0, 1.0)):
     """Composite along rays ``o + t d``; returns ``(C or None, T, steps)``.
+
+    ``lights`` (:class:`~rcq.optics.shade.Light`) shade the samples when
+    ``opts.shading`` asks for it; ``view`` is the direction towards the
+    camera used when shading voxels for ``order="pre"``.
 
     ``C`` (``mi.Color3f``) is the emission composited front to back (None in
     physical mode); ``T`` is the transmittance through the volume; ``steps``
@@ -105,13 +86,7 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active):
     tex = grid.texture
     # Only plain callables and Dr.Jit values may be read inside the loop:
     # dataclasses there would become (checked) loop state.
-    if opts.tf is None:
-        classify = None
-    elif opts.order == "post":
-        classify = _post_classifier(tex, opts.tf)
-    else:
-        classify = _pre_classifier(grid.classified_texture(opts.tf, opts.interpolation),
-                                   opts.interpolation)
+    classify = make_classifier(grid, opts, lights, view, V=-mi.Vector3f(d))
     with_color = classify is not None
     stop = opts.termination > 0.0
     tau_stop = dr.opaque(mi.Float, float(-np.log(opts.termination)) if stop else 0.0)
@@ -124,7 +99,7 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active):
         length = e - s
         p = a + b * (0.5 * (s + e))
         if with_color:
-            color, alpha = classify(p)
+            color, alpha = classify(p, dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))
             tau = neg_log1m(alpha) * (length * inv_h)
         else:
             color = None

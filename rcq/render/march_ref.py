@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..optics.shade import blinn_phong_ref, gradient_ref
+from .classify import classify_voxels_ref
 from .options import RaycastOptions
-from .volume import classify_grid_ref, trilinear_ref
+from .volume import Grid, trilinear_ref
 
 
 def unit_box_interval_ref(a: np.ndarray, b: np.ndarray):
@@ -30,16 +32,15 @@ def unit_box_interval_ref(a: np.ndarray, b: np.ndarray):
     return t_near <= t_far, t_near, t_far
 
 
-def march_ref(data, to_local, voxel_length, scale, opts: RaycastOptions, o, d, maxt=np.inf):
+def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), view=(0.0, 0.0, 1.0)):
     """Composite along rays; returns ``(C (N, 3) or None, T (N,))`` in float64.
 
     Args:
-        data: (Z, Y, X) grid.
-        to_local: 4x4 world -> unit cube.
-        voxel_length: h, world units.
-        scale: the medium's sigma_t scale (physical mode).
+        grid: the volume (data, to_local, voxel length, scale).
         o, d: (N, 3) world-space ray origins and unit directions.
+        lights, view: as for :func:`rcq.render.march.march`.
     """
+    data, to_local, voxel_length, scale = grid.data, grid.to_local, grid.voxel_length, grid.scale
     o = np.asarray(o, dtype=np.float64)
     d = np.asarray(d, dtype=np.float64)
     M = np.asarray(to_local, dtype=np.float64)
@@ -59,7 +60,7 @@ def march_ref(data, to_local, voxel_length, scale, opts: RaycastOptions, o, d, m
     live = n > 0
     rgba = None
     if opts.tf is not None and opts.order == "pre":
-        rgba = classify_grid_ref(data, opts.tf, opts.interpolation)
+        rgba = classify_voxels_ref(grid, opts, lights, view)
     for i in range(int(n.max(initial=0))):
         s = t0 + i * dt
         e = np.where(i + 1 >= n, t1, np.minimum(t0 + (i + 1) * dt, t1))
@@ -69,7 +70,7 @@ def march_ref(data, to_local, voxel_length, scale, opts: RaycastOptions, o, d, m
             tau = np.maximum(trilinear_ref(data, p), 0.0) * scale * length
         else:
             if rgba is None:
-                rgb, alpha = opts.tf.eval_ref(trilinear_ref(data, p))
+                rgb, alpha = _post_ref(grid, opts, p, o + d * (0.5 * (s + e))[:, None], -d, lights)
             else:
                 rgb, alpha = goss_or_trilinear_ref(rgba, p, opts.interpolation)
             with np.errstate(divide="ignore"):
@@ -95,4 +96,17 @@ def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str):
     if interpolation == "goss":
         with np.errstate(divide="ignore", invalid="ignore"):
             rgb = np.where(alpha[..., None] > 0, rgb / alpha[..., None], 0.0)
+    return rgb, alpha
+
+
+def _post_ref(grid: Grid, opts: RaycastOptions, p, x, V, lights):
+    """float64 resample -> classify -> shade at unit-cube points p (world x)."""
+    v = trilinear_ref(grid.data, p)
+    g = gradient_ref(grid.data, p, grid.to_local[:3, :3]) if opts.needs_gradient else None
+    if getattr(opts.tf, "needs_gradient", False):
+        rgb, alpha = opts.tf.eval_ref(v, np.linalg.norm(g, axis=-1) * grid.voxel_length)
+    else:
+        rgb, alpha = opts.tf.eval_ref(v)
+    if opts.shading == "phong":
+        rgb = blinn_phong_ref(rgb, g, V, x, lights, opts.phong)
     return rgb, alpha

@@ -11,10 +11,12 @@ import math
 from dataclasses import dataclass, replace
 
 from ..errors import OptionError
+from ..optics.shade import Phong
 from ..optics.transfer import TransferFunction
 
 ORDERS = ("post", "pre")
 INTERPOLATIONS = ("trilinear", "goss")
+SHADINGS = ("none", "phong")
 F_MIN, F_MAX = 0.5, 64.0
 
 
@@ -56,6 +58,9 @@ class RaycastOptions:
             drops below this (0 switches it off).
         tf: transfer function, or None for physical mode (opacity from the
             medium's sigma_t and scale, no emission).
+        shading: ``"none"`` or ``"phong"`` (Blinn-Phong with gradient
+            normals, lit by the scene's directional and point emitters).
+        phong: the Blinn-Phong coefficients.
     """
 
     order: str = "post"
@@ -63,6 +68,8 @@ class RaycastOptions:
     samples_per_voxel: float = 2.0
     termination: float = 1e-3
     tf: TransferFunction | None = None
+    shading: str = "none"
+    phong: Phong = Phong()
 
     def __post_init__(self):
         _choice("order", self.order, ORDERS)
@@ -71,6 +78,12 @@ class RaycastOptions:
             raise OptionError(
                 f"raycast: interpolation={self.interpolation!r} needs order='pre' (with order='post' "
                 "the data is interpolated before classification, so there is no colour to weight)"
+            )
+        _choice("shading", self.shading, SHADINGS)
+        if self.shading != "none" and self.tf is None:
+            raise OptionError(
+                f"raycast: shading={self.shading!r} shades the colours of a transfer function; "
+                "physical mode (tf='none') has none"
             )
         if self.order == "pre" and self.tf is None:
             raise OptionError(
@@ -92,6 +105,10 @@ class RaycastOptions:
     @property
     def physical(self) -> bool:
         return self.tf is None
+
+    @property
+    def needs_gradient(self) -> bool:
+        return self.shading != "none" or bool(getattr(self.tf, "needs_gradient", False))
 
     def with_(self, **changes) -> "RaycastOptions":
         return replace(self, **changes)

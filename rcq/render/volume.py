@@ -19,7 +19,6 @@ hold. The check below guards the parse.
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
 
@@ -75,32 +74,10 @@ class Grid:
         return self.texture
 
 
-    def classified_texture(self, tf, interpolation: str):
-        """The pre-classified RGBA grid as a 4-channel texture (cached per TF).
-
-        ``trilinear``: channels (r, g, b, alpha) per voxel. ``goss``: the
-        opacity-weighted colour (alpha r, alpha g, alpha b, alpha), so that one
-        trilinear lookup yields sum w_i alpha_i c_i and sum w_i alpha_i, whose
-        ratio is Goss's colour. Classification is done in float64 by the TF's
-        twin and stored in float32: 16 bytes per voxel.
-        """
-        key = (json.dumps(tf.to_json(), sort_keys=True), interpolation)
-        if key not in self._classified:
-            self._classified.clear()  # keep one: a 512^3 RGBA grid is 2 GiB
-            rgba = classify_grid_ref(self.data, tf, interpolation)
-            self._classified[key] = mi.Texture3f(
-                mi.TensorXf(rgba.astype(np.float32)), use_accel=False,
-                filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp,
-            )
-        return self._classified[key]
-
-
-def classify_grid_ref(data: np.ndarray, tf, interpolation: str) -> np.ndarray:
-    """(Z, Y, X, 4) float64 RGBA of every voxel; premultiplied for ``goss``."""
-    rgb, alpha = tf.eval_ref(data)
-    if interpolation == "goss":
-        rgb = rgb * alpha[..., None]
-    return np.concatenate([rgb, alpha[..., None]], axis=-1)
+    @property
+    def classified(self) -> dict:
+        """Cache of pre-classified textures (see :mod:`rcq.render.classify`)."""
+        return self._classified
 
 
 _MATRIX_RE = re.compile(

@@ -4,7 +4,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from rcq.optics.transfer import LinearTF, WindowTF
+from rcq.optics.shade import Light
+from rcq.optics.transfer import LevoyTF, LinearTF, WindowTF
 from rcq.render.march import _local_ray, march, unit_box_interval
 from rcq.render.march_ref import march_ref, unit_box_interval_ref
 from rcq.render.options import RaycastOptions
@@ -23,9 +24,14 @@ def _random_rays(rng, n, grid):
     return o, d
 
 
-def _run(grid, opts, o, d):
+LIGHTS = [Light("directional", (0.3, -1.0, -0.4), (0.8, 0.8, 0.7)),
+          Light("point", (2.5, 2.0, 3.0), (6.0, 6.0, 6.0))]
+VIEW = (0.0, 0.6, 0.8)
+
+
+def _run(grid, opts, o, d, lights=(), view=VIEW):
     C, T, steps = march(grid, opts, mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)),
-                 mi.Float(np.inf), True)
+                 mi.Float(np.inf), True, lights, view)
     return (None if C is None else np.array(C, dtype=np.float64).T), np.array(T, dtype=np.float64), \
         np.array(steps, dtype=np.float64)
 
@@ -46,15 +52,20 @@ def _interval_gap(grid, o, d):
     return np.nan_to_num(gap, nan=0.0, posinf=0.0)
 
 
-@pytest.mark.parametrize("mode, order, interpolation", [
-    ("physical", "post", "trilinear"),
-    ("linear", "post", "trilinear"),
-    ("window", "post", "trilinear"),
-    ("linear", "pre", "trilinear"),
-    ("linear", "pre", "goss"),
-    ("window", "pre", "goss"),
+@pytest.mark.parametrize("mode, order, interpolation, shading", [
+    ("physical", "post", "trilinear", "none"),
+    ("linear", "post", "trilinear", "none"),
+    ("window", "post", "trilinear", "none"),
+    ("linear", "pre", "trilinear", "none"),
+    ("linear", "pre", "goss", "none"),
+    ("window", "pre", "goss", "none"),
+    ("linear", "post", "trilinear", "phong"),
+    ("linear", "pre", "trilinear", "phong"),
+    ("linear", "pre", "goss", "phong"),
+    ("levoy", "post", "trilinear", "none"),
+    ("levoy", "pre", "goss", "phong"),
 ])
-def test_march_matches_twin(rng, mode, order, interpolation):
+def test_march_matches_twin(rng, mode, order, interpolation, shading):
     shape = tuple(int(s) for s in rng.integers(2, 10, 3))
     data = rng.uniform(0, 1, shape).astype(np.float32)
     T4 = (mi.ScalarTransform4f().rotate(rng.normal(size=3).tolist(), float(rng.uniform(0, 90)))
@@ -64,25 +75,34 @@ def test_march_matches_twin(rng, mode, order, interpolation):
         "physical": None,
         "linear": LinearTF(np.c_[np.linspace(0, 1, 5), rng.uniform(0, 1, (5, 4))]),
         "window": WindowTF(0.4, 0.6, color=(1, 0.5, 0.2), alpha=0.6),
+        "levoy": LevoyTF(0.5, radius=1.5, color=(0.9, 0.7, 0.5), alpha=0.8),
     }[mode]
     f = float(rng.choice([0.5, 1.0, 2.7, 8.0]))
     opts = RaycastOptions(order=order, interpolation=interpolation, samples_per_voxel=f,
-                          termination=0.0, tf=tf)
+                          termination=0.0, tf=tf, shading=shading)
+    lights = LIGHTS if shading == "phong" else ()
     o, d = _random_rays(rng, 2000, grid)
-    C, T, steps = _run(grid, opts, o, d)
+    C, T, steps = _run(grid, opts, o, d, lights)
     if tf is None:
         sigma_max = grid.scale * float(data.max())
     else:
-        alpha_max = float(tf.eval_ref(np.linspace(0, 1, 1001))[1].max())
+        alpha_max = 1.0 if mode == "levoy" else float(tf.eval_ref(np.linspace(0, 1, 1001))[1].max())
         sigma_max = -np.log1p(-min(alpha_max, 1 - 1e-7)) / grid.voxel_length
-    C_ref, T_ref = march_ref(grid.data, grid.to_local, grid.voxel_length, grid.scale, opts, o, d)
+    C_ref, T_ref = march_ref(grid, opts, o, d, lights=lights, view=VIEW)
+    # Shaded colours exceed 1: ambient + (diffuse + specular) * irradiance.
+    c_max = 1.0
+    if shading == "phong":
+        E = 0.8 + 6.0 / (3.0 - 1.7) ** 2  # the point light is at least ~1.3 from the box
+        c_max = opts.phong.ambient + (opts.phong.diffuse + opts.phong.specular) * E
     # Sources of difference: where the ray meets the box (below), float32
     # sample positions and float32 rounding of the sums. The window TF
     # turns a 1e-6 shift of a value across its edge into a whole sample, so
     # that mode compares the fraction of rays that differ.
     dT = np.abs(T - T_ref)
-    if mode == "window" and order == "post":
+    if (mode == "window" and order == "post") or mode == "levoy":
+        # Levoy's opacity is also a ramp of width r|g|, steep where |g| is small.
         assert np.mean(dT > 1e-4) < 0.01
+        assert np.mean(np.abs(C - C_ref).max(axis=1) > 1e-4) < 0.01
     else:
         for err in (dT, None if C is None else np.abs(C - C_ref).max(axis=1)):
             if err is not None:
@@ -93,8 +113,9 @@ def test_march_matches_twin(rng, mode, order, interpolation):
                 # running along a face (entry -a/b with a tiny b) is far
                 # larger than elsewhere: so the bound is 2e-5 plus twice that.
                 gap = _interval_gap(grid, o, d)
-                assert np.all(err <= 2e-5 + 2.0 * sigma_max * gap), np.max(err - 2 * sigma_max * gap)
-                assert np.quantile(err, 0.99) < 1e-5
+                bound = c_max * (2e-5 + 2.0 * sigma_max * gap)
+                assert np.all(err <= bound), np.max(err - bound)
+                assert np.quantile(err, 0.99) < 1e-5 * c_max
 
 
 def test_early_termination_matches_twin(rng):
@@ -103,7 +124,7 @@ def test_early_termination_matches_twin(rng):
     opts = RaycastOptions(samples_per_voxel=2.0, termination=0.05)
     o, d = _random_rays(rng, 1000, grid)
     _, T, _ = _run(grid, opts, o, d)
-    _, T_ref = march_ref(grid.data, grid.to_local, grid.voxel_length, grid.scale, opts, o, d)
+    _, T_ref = march_ref(grid, opts, o, d)
     assert np.mean(np.abs(T - T_ref) > 1e-4) < 0.01
     assert T.min() > 0  # rays stopped: the remaining light is kept, not lost
 
@@ -136,7 +157,7 @@ def test_goss_twin_on_random_neighbourhoods(rng):
     Includes cells whose eight opacities are all 0 (no division by zero:
     colour 0, opacity 0) and cells with a single opaque corner.
     """
-    from rcq.render.march import _pre_classifier
+    from rcq.render.classify import pre_classifier
     from rcq.render.march_ref import goss_or_trilinear_ref
 
     rgba = rng.uniform(0, 1, (2, 2, 2, 4))
@@ -150,7 +171,7 @@ def test_goss_twin_on_random_neighbourhoods(rng):
         pre[..., :3] *= pre[..., 3:]  # the stored, opacity-weighted form
         tex = mi.Texture3f(mi.TensorXf(pre.astype(np.float32)), use_accel=False)
         p = rng.uniform(0.25, 0.75, (500, 3))  # inside the cell between the 8 centres
-        c, a = _pre_classifier(tex, "goss")(mi.Point3f(*p.T.astype(np.float32)))
+        c, a = pre_classifier(tex, "goss")(mi.Point3f(*p.T.astype(np.float32)), None)
         c_ref, a_ref = goss_or_trilinear_ref(pre, p, "goss")
         c = np.array(c).T
         assert np.isfinite(c).all()

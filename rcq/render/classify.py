@@ -1,0 +1,146 @@
+"""Classification of samples in either order, with optional shading.
+
+A *classifier* is a plain callable ``classify(p, x) -> (colour, alpha)`` of
+unit-cube points p and world points x, built once per render outside the
+recorded loop (only Dr.Jit values and callables may be read inside it):
+
+* ``post``: resample the data (and its gradient, when the TF or shading
+  needs it), classify, shade;
+* ``pre``: every voxel classified (and shaded, with the lights and the
+  camera's viewing direction fixed) into an RGBA grid by the same kernels,
+  then resampled per sample, trilinear or Goss.
+
+The pre-classified grid is built in Dr.Jit and cached on the grid per TF,
+interpolation, shading, lights and view; its float64 twin is
+:func:`classify_voxels_ref`.
+"""
+
+from __future__ import annotations
+
+import json
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..optics.shade import blinn_phong, blinn_phong_ref, gradient, gradient_ref
+from .options import RaycastOptions
+from .volume import Grid
+
+
+def _matrix3(grid: Grid):
+    return grid.to_local[:3, :3].tolist()
+
+
+def _classify_value(tf, v, g, h):
+    """(colour, alpha) of values v with world gradients g (or None)."""
+    if getattr(tf, "needs_gradient", False):
+        return tf.eval(v, dr.norm(g) * h)
+    return tf.eval(v)
+
+
+def _shade(opts, color, g, V, x, lights):
+    if opts.shading == "phong":
+        return blinn_phong(color, g, V, x, lights, opts.phong)
+    return color
+
+
+def post_classifier(grid: Grid, opts: RaycastOptions, lights, V):
+    tex, res, A, h = grid.texture, grid.resolution, _matrix3(grid), grid.voxel_length
+    need_g = opts.needs_gradient
+
+    def classify(p, x):
+        v = tex.eval(p)[0]
+        g = gradient(tex, p, res, A) if need_g else None
+        color, alpha = _classify_value(opts.tf, v, g, h)
+        return _shade(opts, color, g, V, x, lights), alpha
+
+    return classify
+
+
+def pre_classifier(rgba_tex, interpolation: str):
+    def classify(p, x):
+        r, g, b, alpha = rgba_tex.eval(p)
+        if interpolation == "goss":
+            # sum w_i a_i c_i / sum w_i a_i; where every neighbour has a = 0
+            # the sample has no opacity and its colour does not matter: 0.
+            inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
+            return mi.Color3f(r * inv, g * inv, b * inv), alpha
+        return mi.Color3f(r, g, b), alpha
+
+    return classify
+
+
+def _voxel_points(grid: Grid):
+    X, Y, Z = grid.resolution
+    idx = dr.arange(mi.UInt32, X * Y * Z)
+    i, j, k = idx % X, (idx // X) % Y, idx // (X * Y)
+    u = mi.Point3f((mi.Float(i) + 0.5) / X, (mi.Float(j) + 0.5) / Y, (mi.Float(k) + 0.5) / Z)
+    M = mi.Transform4f(grid.to_world.astype(np.float32).tolist())
+    return u, M @ u
+
+
+def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view) -> mi.TensorXf:
+    """(Z, Y, X, 4) RGBA of every voxel (opacity-weighted colour for Goss)."""
+    u, x = _voxel_points(grid)
+    tex = grid.texture
+    v = tex.eval(u)[0]
+    g = gradient(tex, u, grid.resolution, _matrix3(grid)) if opts.needs_gradient else None
+    color, alpha = _classify_value(opts.tf, v, g, grid.voxel_length)
+    V = mi.Vector3f(*view)
+    color = _shade(opts, color, g, V, x, lights)
+    if opts.interpolation == "goss":
+        color = color * alpha
+    X, Y, Z = grid.resolution
+    flat = dr.zeros(mi.Float, X * Y * Z * 4)
+    base = dr.arange(mi.UInt32, X * Y * Z) * 4
+    for c, val in enumerate((color[0], color[1], color[2], alpha)):
+        dr.scatter(flat, val, base + c)
+    return mi.TensorXf(flat, shape=(Z, Y, X, 4))
+
+
+def classify_voxels_ref(grid: Grid, opts: RaycastOptions, lights, view) -> np.ndarray:
+    """float64 twin of :func:`classify_voxels`."""
+    X, Y, Z = grid.resolution
+    k, j, i = np.meshgrid(np.arange(Z), np.arange(Y), np.arange(X), indexing="ij")
+    u = np.stack([(i + 0.5) / X, (j + 0.5) / Y, (k + 0.5) / Z], axis=-1)
+    x = u @ grid.to_world[:3, :3].T + grid.to_world[:3, 3]
+    v = grid.data.astype(np.float64)
+    g = gradient_ref(grid.data, u, grid.to_local[:3, :3]) if opts.needs_gradient else None
+    if getattr(opts.tf, "needs_gradient", False):
+        rgb, alpha = opts.tf.eval_ref(v, np.linalg.norm(g, axis=-1) * grid.voxel_length)
+    else:
+        rgb, alpha = opts.tf.eval_ref(v)
+    if opts.shading == "phong":
+        rgb = blinn_phong_ref(rgb, g, np.asarray(view, dtype=np.float64), x, lights, opts.phong)
+    if opts.interpolation == "goss":
+        rgb = rgb * alpha[..., None]
+    return np.concatenate([rgb, alpha[..., None]], axis=-1)
+
+
+def classified_texture(grid: Grid, opts: RaycastOptions, lights, view):
+    """The pre-classified grid as a 4-channel texture, cached on ``grid``.
+
+    16 bytes per voxel; one grid is kept (a 512^3 RGBA grid is 2 GiB).
+    """
+    key = json.dumps(
+        [opts.tf.to_json(), opts.interpolation, opts.shading, repr(opts.phong),
+         [repr(li) for li in lights], [round(float(c), 6) for c in view]],
+        sort_keys=True,
+    )
+    cache = grid.classified
+    if key not in cache:
+        cache.clear()
+        tensor = classify_voxels(grid, opts, lights, view)
+        cache[key] = mi.Texture3f(tensor, use_accel=False, filter_mode=dr.FilterMode.Linear,
+                                  wrap_mode=dr.WrapMode.Clamp)
+    return cache[key]
+
+
+def make_classifier(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0), V=None):
+    """The classifier for these options, or None in physical mode."""
+    if opts.tf is None:
+        return None
+    if opts.order == "post":
+        return post_classifier(grid, opts, lights, V)
+    return pre_classifier(classified_texture(grid, opts, lights, view), opts.interpolation)

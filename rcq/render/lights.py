@@ -1,0 +1,55 @@
+"""The scene's delta lights (``directional``, ``point``) for shading."""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+
+from ..errors import SceneError
+from ..optics.shade import Light
+
+
+def _rgb(value) -> tuple:
+    arr = np.array(value, dtype=np.float64).ravel()
+    if arr.size == 1:
+        arr = np.repeat(arr, 3)
+    return tuple(float(v) for v in arr[:3])
+
+
+def scene_lights(scene) -> list[Light]:
+    """Lights for Blinn-Phong shading; environment emitters are not lights here.
+
+    Raises SceneError for other delta emitters (e.g. ``spot``), which the
+    shading model does not know.
+    """
+    env = scene.environment()
+    lights = []
+    for emitter in scene.emitters():
+        if env is not None and emitter.ptr == env.ptr:
+            continue
+        name = emitter.class_name()
+        params = mi.traverse(emitter)
+        if name == "DirectionalEmitter":
+            m = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+            direction = m[:3, 2] / np.linalg.norm(m[:3, 2])
+            vec = tuple(float(v) for v in direction)
+            lights.append(Light("directional", vec, _rgb(params["irradiance.value"])))
+        elif name == "PointLight":
+            pos = np.array(params["position"], dtype=np.float64).ravel()
+            lights.append(Light("point", tuple(float(v) for v in pos[:3]), _rgb(params["intensity.value"])))
+        elif name in ("ConstantBackgroundEmitter", "EnvironmentMapEmitter"):
+            continue
+        else:
+            raise SceneError(
+                f"raycast: shading knows 'directional' and 'point' emitters, not {name}; "
+                "remove it or use shading='none'"
+            )
+    return lights
+
+
+def view_direction(scene, sensor: int = 0) -> tuple:
+    """Unit direction from the volume towards the camera (minus its forward axis)."""
+    params = mi.traverse(scene.sensors()[sensor])
+    m = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+    forward = m[:3, 2] / np.linalg.norm(m[:3, 2])
+    return tuple(float(-c) for c in forward)
