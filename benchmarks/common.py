@@ -56,6 +56,8 @@ def volume_scene(data, *, res=512, integrator=None, env=True):
             },
         },
     }
+    d["sun"] = {"type": "directional", "direction": [-0.4, -1.0, -0.6],
+                "irradiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
     if env:
         d["env"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.1, 0.1, 0.12]}}
     return d
