@@ -64,6 +64,10 @@ the environment emitter is seen through the volume.
    - A ``levoy`` TF (2D: value and gradient magnitude, Levoy 1988): opacity
      ``tf_alpha`` at the iso-value, falling to 0 at ``tf_radius`` voxels from
      the iso-surface (Default radius: 1)
+ * - opacity_aov
+   - |bool|
+   - Also write the volume's opacity 1 - T as an image channel after R, G, B
+     (Default: false)
  * - tf_points
    - |string|
    - ``"v r g b a; v r g b a; ..."``: control points of a linear TF, values
@@ -82,7 +86,7 @@ the environment emitter is seen through the volume.
 
 KNOWN = {
     "order", "interpolation", "shading", "ambient", "diffuse", "specular", "shininess",
-    "tf_iso", "tf_radius", "samples_per_voxel", "termination", "tf", "tf_points", "tf_lo", "tf_hi",
+    "tf_iso", "tf_radius", "opacity_aov", "samples_per_voxel", "termination", "tf", "tf_points", "tf_lo", "tf_hi",
     "tf_color", "tf_alpha", "tf_outside_color",
 }
 
@@ -163,6 +167,7 @@ def options_from_props(props) -> RaycastOptions:
         termination=props.get("termination", 1e-3),
         tf=transfer_function_from_props(props),
         shading=props.get("shading", "none"),
+        opacity_aov=props.get("opacity_aov", False),
         phong=Phong(
             ambient=_float(props, "ambient", 0.2),
             diffuse=_float(props, "diffuse", 0.7),
@@ -196,10 +201,11 @@ def integrator_class():
                 self.renderer.set_options(**changes)
 
             def sample(self, scene, sampler, ray, medium=None, active=True):
-                return self.renderer.sample(scene, ray, active), mi.Bool(active), []
+                L, aovs = self.renderer.sample(scene, ray, active)
+                return L, mi.Bool(active), aovs
 
             def aov_names(self):
-                return []
+                return self.renderer.aov_names()
 
             def to_string(self):
                 return f"RaycastIntegrator[{self.renderer.options}]"

@@ -1,4 +1,4 @@
-"""The ``rcq`` command line: ``rcq render|scenes ...``.
+"""The ``rcq`` command line: ``rcq render|sweep|scenes ...``.
 
 The only module that parses command lines. Errors are printed as one line
 ``rcq: error: ...`` and give exit status 2; a missing or unusable libLLVM
@@ -60,6 +60,18 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    import rcq
+    from rcq.analysis.sweep import parse_param, run_sweep
+
+    rcq.set_variant(args.variant)
+    params = [parse_param(p) for p in args.param or []]
+    result = run_sweep(args.scene, params, args.output, defines=_defines(args.define), spp=args.spp,
+                       progress=lambda line: print(line, flush=True))
+    print(f"{len(result.records)} renders -> {args.output}/results.json, results.csv, contact_sheet.png")
+    return 0
+
+
 def cmd_scenes(args) -> int:
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     sys.path.insert(0, here)
@@ -81,6 +93,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
     r.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
     r.set_defaults(func=cmd_render)
+
+    w = sub.add_parser("sweep", help="render a grid of settings: images, differences, times, contact sheet")
+    w.add_argument("scene", help="Mitsuba XML scene")
+    w.add_argument("--param", action="append", metavar="NAME=V1,V2,...",
+                   help="a raycast option or a scene <default> and its values; the first --param "
+                        "is the one whose consecutive values are differenced")
+    w.add_argument("-o", "--output", required=True, help="output folder")
+    w.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="fixed scene defaults")
+    w.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
+    w.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    w.set_defaults(func=cmd_sweep)
 
     s = sub.add_parser("scenes", help="write the scenes' volume data (scenes/data)")
     s.add_argument("--out", default=None, help="output folder")

@@ -77,3 +77,53 @@ def test_self_occlusion_coloured_empty_shifts_colour():
     shift_tri = (tri[band][:, 2] - tri[band][:, 0]).mean()
     shift_post = (post[band][:, 2] - post[band][:, 0]).mean()
     assert shift_tri > shift_post + 0.02
+
+
+def test_pre_sees_the_same_voxels_post_converges_later():
+    # Report, section 2.1: classify->resample renders the same voxels at any
+    # f >= 1 while its shading sharpens until f_max; resample->classify
+    # converges later (the report: f_max 6 and 20).
+    #
+    # Ours, on the thin-window torus: pre's coverage masks at f = 1, 2, 4, 8
+    # agree with f = 16 on all but 6 %, 3.5 %, 1.5 %, 0.6 % of the covered
+    # pixels: not exactly equal, because a ray that clips the corner of a
+    # visible voxel's trilinear support (2 voxels wide) on a chord shorter
+    # than the sample spacing can miss it. post's masks differ by more than
+    # 25 % at f = 1 and 2.
+    from rcq.analysis.convergence import coverage, f_max
+
+    masks = {}
+    for order in ("pre", "post"):
+        scene = load_scene(scene_path("iso.xml"), order=order, res="64")
+        masks[order] = {f: coverage(scene, f) for f in (1, 2, 4, 16)}
+    for order, limits in (("pre", {1: 0.08, 2: 0.05, 4: 0.03}), ("post", None)):
+        ref = masks[order][16]
+        for f in (1, 2, 4):
+            changed = np.sum(masks[order][f] ^ ref) / ref.sum()
+            if limits:
+                assert changed < limits[f], (order, f, changed)
+            elif f <= 2:
+                assert changed > 0.25, (order, f, changed)
+    fm_pre = f_max(scene_path("iso.xml"), order="pre", shading="phong", res=64)
+    fm_post = f_max(scene_path("iso.xml"), order="post", shading="phong", res=64)
+    print("f_max pre", fm_pre.f_max, fm_pre.max_change_255, "post", fm_post.f_max, fm_post.max_change_255)
+    assert fm_pre.f_max is not None and fm_pre.f_max <= 16
+    assert fm_post.f_max is None or fm_post.f_max > fm_pre.f_max
+
+
+def test_post_flickers_pre_does_not():
+    # Report, section 2.2: under a rotation in 10 degree steps, classify->
+    # resample keeps showing the same voxels; resample->classify makes a
+    # structure thinner than the sample spacing flicker. The layers with the
+    # window [68.5, 69.5] (which holds the voxel value 69) are such a
+    # structure: 1/(2 sqrt 2) voxel thick, sampled at f = 1. Flicker: the
+    # spread over the views of the shown fraction (coverage at f = 1 over
+    # coverage at f = 32, same order).
+    from rcq.analysis.convergence import flicker
+
+    pre = flicker(scene_path("layers.xml"), order="pre", f=1.0, lo=68.5, hi=69.5, res=64)
+    post = flicker(scene_path("layers.xml"), order="post", f=1.0, lo=68.5, hi=69.5, res=64)
+    print("flicker pre", pre.flicker, pre.shown_fraction, "post", post.flicker, post.shown_fraction)
+    assert pre.flicker < 0.01
+    assert post.flicker > 5 * pre.flicker and post.flicker > 0.02
+    assert min(pre.shown_fraction) > 0.95  # pre shows (nearly) all it ever shows

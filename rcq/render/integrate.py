@@ -88,4 +88,7 @@ class VolumeRenderer:
             si.wi = -ray.d
             si.t = dr.inf
             L = L + T * env.eval(si, active)
-        return L
+        return L, ([1.0 - T] if self.options.opacity_aov else [])
+
+    def aov_names(self) -> list[str]:
+        return ["opacity"] if self.options.opacity_aov else []

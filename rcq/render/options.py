@@ -61,6 +61,8 @@ class RaycastOptions:
         shading: ``"none"`` or ``"phong"`` (Blinn-Phong with gradient
             normals, lit by the scene's directional and point emitters).
         phong: the Blinn-Phong coefficients.
+        opacity_aov: also output the volume's opacity 1 - T per pixel (an
+            extra image channel after R, G, B).
     """
 
     order: str = "post"
@@ -70,6 +72,7 @@ class RaycastOptions:
     tf: TransferFunction | None = None
     shading: str = "none"
     phong: Phong = Phong()
+    opacity_aov: bool = False
 
     def __post_init__(self):
         _choice("order", self.order, ORDERS)
@@ -80,6 +83,8 @@ class RaycastOptions:
                 "the data is interpolated before classification, so there is no colour to weight)"
             )
         _choice("shading", self.shading, SHADINGS)
+        if not isinstance(self.opacity_aov, bool):
+            raise OptionError(f"raycast: 'opacity_aov' must be true or false (got {self.opacity_aov!r})")
         if self.shading != "none" and self.tf is None:
             raise OptionError(
                 f"raycast: shading={self.shading!r} shades the colours of a transfer function; "

@@ -1,0 +1,51 @@
+"""rcq sweep: images, differences, tables, contact sheet, progress, resume."""
+
+import csv
+import json
+import os
+
+import numpy as np
+
+from rcq import cli, io
+from tests.conftest import scene_path
+
+
+def test_sweep_writes_everything_and_resumes(tmp_path, capsys):
+    out = tmp_path / "sw"
+    argv = ["sweep", scene_path("iso.xml"), "--param", "samples_per_voxel=1,2,4", "--param", "order=pre,post",
+            "-D", "res=24", "-o", str(out)]
+    assert cli.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "[1/6]" in printed and "[6/6]" in printed  # progress, one line per render
+    rec = json.load(open(out / "results.json"))
+    assert len(rec["records"]) == 6
+    names = {r["name"] for r in rec["records"]}
+    for name in names:
+        assert (out / f"{name}.exr").is_file() and (out / f"{name}.png").is_file()
+    # Differences between consecutive rates, same order; none for the first rate.
+    diffs = [r for r in rec["records"] if r["diff_to"]]
+    assert len(diffs) == 4
+    for r in diffs:
+        a = io.read_exr(str(out / f"{r['name']}.exr"))
+        b = io.read_exr(str(out / f"{r['diff_to']}.exr"))
+        assert abs(np.abs(a - b).max() - r["max_abs_diff"]) < 1e-6
+        assert (out / f"diff_{r['name']}.png").is_file()
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 6 and {"samples_per_voxel", "order", "seconds", "max_abs_diff"} <= set(rows[0])
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(out / "contact_sheet.png")
+    assert img.shape[0] > 200 and img.std() > 0.05  # a picture, not blank
+    # Resume: a second run renders nothing again.
+    stamp = os.path.getmtime(out / f"{diffs[0]['name']}.exr")
+    assert cli.main(argv) == 0
+    assert capsys.readouterr().out.count("done before, kept") == 6
+    assert os.path.getmtime(out / f"{diffs[0]['name']}.exr") == stamp
+
+
+def test_sweep_rejects_bad_params(tmp_path, capsys):
+    assert cli.main(["sweep", scene_path("iso.xml"), "--param", "samples_per_voxel", "-o", str(tmp_path)]) == 2
+    assert "name=v1,v2" in capsys.readouterr().err
+    assert cli.main(["sweep", scene_path("iso.xml"), "--param", "samples_per_voxel=100",
+                     "-D", "res=8", "-o", str(tmp_path)]) == 2
+    assert "'samples_per_voxel' must lie in [0.5, 64]" in capsys.readouterr().err
