@@ -5,12 +5,16 @@
     <default name="spp" value="4"/>
     <default name="res" value="512"/>
     <default name="shading" value="none"/>
+    <default name="order" value="post"/>
+    <default name="interpolation" value="trilinear"/>
     <default name="f" value="2"/>
     <default name="integrator" value="raycast"/>
 
     <integrator type="$integrator">
         <float name="samples_per_voxel" value="$f"/>
         <string name="shading" value="$shading"/>
+        <string name="order" value="$order"/>
+        <string name="interpolation" value="$interpolation"/>
         <string name="tf" value="linear"/>
         <string name="tf_points" value="0.00 0.0 0.0 0.0 0.0;
                                        0.12 0.1 0.2 0.6 0.0;

@@ -151,8 +151,9 @@ def test_box_interval_grazing_and_axis_parallel(rng):
     np.testing.assert_allclose(np.array(tf)[both], tf_ref[both], rtol=1e-5, atol=1e-5)
 
 
-def test_goss_twin_on_random_neighbourhoods(rng):
-    """Goss resampling of one cell: kernel against the float64 formula.
+@pytest.mark.parametrize("interpolation", ["goss", "trilinear"])
+def test_interpolation_twin_on_random_neighbourhoods(rng, interpolation):
+    """Resampling of one pre-classified cell: kernel against the float64 formula.
 
     Includes cells whose eight opacities are all 0 (no division by zero:
     colour 0, opacity 0) and cells with a single opaque corner.
@@ -168,11 +169,12 @@ def test_goss_twin_on_random_neighbourhoods(rng):
     cases.append(one)
     for case in cases:
         pre = case.copy()
-        pre[..., :3] *= pre[..., 3:]  # the stored, opacity-weighted form
+        if interpolation == "goss":
+            pre[..., :3] *= pre[..., 3:]  # the stored, opacity-weighted form
         tex = mi.Texture3f(mi.TensorXf(pre.astype(np.float32)), use_accel=False)
         p = rng.uniform(0.25, 0.75, (500, 3))  # inside the cell between the 8 centres
-        c, a = pre_classifier(tex, "goss")(mi.Point3f(*p.T.astype(np.float32)), None)
-        c_ref, a_ref = goss_or_trilinear_ref(pre, p, "goss")
+        c, a = pre_classifier(tex, interpolation)(mi.Point3f(*p.T.astype(np.float32)), None)
+        c_ref, a_ref = goss_or_trilinear_ref(pre, p, interpolation)
         c = np.array(c).T
         assert np.isfinite(c).all()
         assert np.abs(np.array(a) - a_ref).max() < 1e-6
@@ -180,4 +182,5 @@ def test_goss_twin_on_random_neighbourhoods(rng):
         # in float32; compare where it is above 1e-4.
         ok = a_ref > 1e-4
         assert np.abs(c[ok] - c_ref[ok]).max(initial=0.0) < 1e-4
-        assert np.all(c[a_ref == 0] == 0)
+        if interpolation == "goss":
+            assert np.all(c[a_ref == 0] == 0)

@@ -70,6 +70,11 @@ def test_unused_options_cost_nothing_in_the_kernel():
     # differences) and none of them is there without it.
     assert phong["gathers"] - none["gathers"] >= 6 * 8
     assert none["gathers"] < 6 * 8
+    # A 2D TF (value x gradient magnitude) gets its gradient even unshaded:
+    # gradients are computed whenever the TF or the shading needs them, so a
+    # 2D TF "without gradients" cannot arise.
+    levoy = _kernel(scene(tf="levoy", tf_iso=0.5))
+    assert levoy["gathers"] - none["gathers"] >= 6 * 8
     # Physical mode has no colour work; no environment, no background lookup.
     physical = _kernel(scene())
     assert physical["operation_count"] < none["operation_count"]
