@@ -98,3 +98,21 @@ def test_shading_errors():
         from rcq.optics.transfer import LevoyTF
 
         LevoyTF(1.0, radius=0.0)
+
+
+def test_pre_classified_grid_is_built_once_per_tf():
+    from rcq.optics.transfer import WindowTF
+    from rcq.scene import load_scene
+    from tests.conftest import scene_path
+
+    scene = load_scene(scene_path("iso.xml"), order="pre", res="8")
+    renderer = scene.integrator().renderer
+    render(scene)
+    grid = renderer.grid(scene)
+    (first,) = grid.classified.values()
+    render(scene)
+    assert next(iter(grid.classified.values())) is first  # reused, not rebuilt
+    renderer.set_options(tf=WindowTF(40.0, 60.0))
+    render(scene)
+    (second,) = grid.classified.values()  # rebuilt for the new TF, the old one dropped
+    assert second is not first
