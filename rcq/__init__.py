@@ -12,13 +12,17 @@ _backend.configure_llvm()
 import mitsuba as _mi  # noqa: E402  (must follow configure_llvm)
 
 from .errors import BackendError, OptionError, RcqError, SceneError  # noqa: E402
+from .optics.sequences import composite, composite_int_ref, composite_ref  # noqa: E402
 from .registry import register  # noqa: E402
 
 __version__ = "0.1.0"
 
 register()
 
-__all__ = ["BackendError", "OptionError", "RcqError", "SceneError", "register", "set_variant"]
+__all__ = [
+    "BackendError", "OptionError", "RcqError", "SceneError", "composite", "composite_int_ref",
+    "composite_ref", "register", "set_variant",
+]
 
 
 def set_variant(variant: str | None = None) -> str:

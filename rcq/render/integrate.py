@@ -12,11 +12,19 @@ import warnings
 import drjit as dr
 import mitsuba as mi
 
-from ..errors import SceneError
+from ..errors import OptionError, SceneError
 from .lights import scene_lights, view_direction
 from .march import march
 from .options import RaycastOptions
 from .volume import Grid, find_grid
+
+
+def _to_color(spec):
+    """The variant's spectrum -> ``mi.Color3f`` (mono: grey)."""
+    if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
+        v = spec[0] if dr.size_v(spec) != 1 else spec
+        return mi.Color3f(v, v, v)
+    return mi.Color3f(spec)
 
 
 def _to_spectrum(color):
@@ -77,18 +85,28 @@ class VolumeRenderer:
                     "emitter in the scene (the environment does not light the shading model)"
                 )
             view = view_direction(scene)
-        C, T, steps = march(grid, self.options, ray.o, ray.d, ray.maxt, active, lights, view)
-        if self.count_samples:
-            self.last_steps = steps
-            dr.schedule(steps)
-        L = dr.zeros(mi.Spectrum, dr.width(ray.d)) if C is None else _to_spectrum(C)
         env = scene.environment()
+        L_env = None
         if env is not None:
             si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.d))
             si.wi = -ray.d
             si.t = dr.inf
-            L = L + T * env.eval(si, active)
-        return L, ([1.0 - T] if self.options.opacity_aov else [])
+            L_env = env.eval(si, active)
+        back_to_front = self.options.compositing == "back_to_front"
+        bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
+        C, T, steps = march(grid, self.options, ray.o, ray.d, ray.maxt, active, lights, view, background=bg)
+        if self.count_samples:
+            self.last_steps = steps
+            dr.schedule(steps)
+        L = dr.zeros(mi.Spectrum, dr.width(ray.d)) if C is None else _to_spectrum(C)
+        if L_env is not None and not back_to_front:
+            L = L + T * L_env
+        aovs = []
+        if self.options.opacity_aov:
+            if T is None:
+                raise OptionError("raycast: opacity_aov needs compositing='front_to_back' (back to front keeps no A)")
+            aovs = [1.0 - T]
+        return L, aovs
 
     def aov_names(self) -> list[str]:
         return ["opacity"] if self.options.opacity_aov else []

@@ -22,7 +22,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..optics.composite import FrontToBack, ftb_step
+from ..optics import compositors
 from ..optics.opacity import neg_log1m
 from .classify import make_classifier
 from .options import RaycastOptions
@@ -61,8 +61,13 @@ def _local_ray(grid: Grid, o, d):
 
 
 @dr.syntax
-def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=(0.0, 0.0, 1.0)):
-    """Composite along rays ``o + t d``; returns ``(C or None, T, steps)``.
+def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=(0.0, 0.0, 1.0),
+          background=None):
+    """Composite along rays ``o + t d``; returns ``(C or None, T or None, steps)``.
+
+    Front to back, ``C`` is the composited emission (None in physical mode)
+    and ``T`` the transmittance; back to front, ``C`` starts from
+    ``background`` (``mi.Color3f``) and includes it, and ``T`` is None.
 
     ``lights`` (:class:`~rcq.optics.shade.Light`) shade the samples when
     ``opts.shading`` asks for it; ``view`` is the direction towards the
@@ -88,14 +93,17 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     # dataclasses there would become (checked) loop state.
     classify = make_classifier(grid, opts, lights, view, V=-mi.Vector3f(d))
     with_color = classify is not None
-    stop = opts.termination > 0.0
-    tau_stop = dr.opaque(mi.Float, float(-np.log(opts.termination)) if stop else 0.0)
+    comp = compositors.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination,
+                            with_color)
+    reverse = comp.reverse
+    acc = comp.init(dr.width(t0), background)
+    stop = comp.alive(acc) is not None
 
-    acc = FrontToBack.zeros(dr.width(t0), with_color)
     i = mi.Float(0.0)
     while active:
-        s = dr.fma(i, dt, t0)
-        e = dr.select(i + 1.0 >= n, t1, dr.minimum(dr.fma(i + 1.0, dt, t0), t1))
+        j = n - 1.0 - i if reverse else i  # segment index: back to front walks them in reverse
+        s = dr.fma(j, dt, t0)
+        e = dr.select(j + 1.0 >= n, t1, dr.minimum(dr.fma(j + 1.0, dt, t0), t1))
         length = e - s
         p = a + b * (0.5 * (s + e))
         if with_color:
@@ -104,9 +112,10 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
         else:
             color = None
             tau = dr.maximum(tex.eval(p)[0], 0.0) * sigma_scale * length
-        acc = ftb_step(acc, tau, color)
+        acc = comp.step(acc, tau, color)
         i += 1.0
         active &= i < n
         if stop:
-            active &= acc.tau < tau_stop
-    return acc.C, acc.transmittance(), i
+            active &= comp.alive(acc)
+    C, T = comp.finish(acc)
+    return C, T, i

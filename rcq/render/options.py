@@ -17,6 +17,9 @@ from ..optics.transfer import TransferFunction
 ORDERS = ("post", "pre")
 INTERPOLATIONS = ("trilinear", "goss")
 SHADINGS = ("none", "phong")
+COMPOSITINGS = ("front_to_back", "back_to_front")
+ROUNDINGS = ("nearest", "truncate")
+ALPHA_ENCODINGS = ("linear", "sqrt")
 F_MIN, F_MAX = 0.5, 64.0
 
 
@@ -42,6 +45,16 @@ def _number(name: str, value, lo: float, hi: float, *, lo_open=False, what="") -
     return x
 
 
+def _bits(name: str, value, lo: int, hi: int) -> int:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise OptionError(f"raycast: '{name}' must be an integer (got {value!r})") from None
+    if x != int(x) or not (x == 0 or lo <= x <= hi):
+        raise OptionError(f"raycast: '{name}' must be 0 (float) or an integer from {lo} to {hi} (got {value!r})")
+    return int(x)
+
+
 @dataclass(frozen=True)
 class RaycastOptions:
     """Options of one ray-casting configuration (see the plugin docstring).
@@ -63,6 +76,17 @@ class RaycastOptions:
         phong: the Blinn-Phong coefficients.
         opacity_aov: also output the volume's opacity 1 - T per pixel (an
             extra image channel after R, G, B).
+        compositing: ``"front_to_back"`` (C and A) or ``"back_to_front"``
+            (C only, starting from the background; no early termination).
+        accumulation_bits: 0 for float, or N = 1 to 32: the accumulation
+            buffer holds N fractional bits, every value written to it is
+            rounded (``rounding``), products are exact; the sample's colour and
+            corrected opacity enter rounded to N bits.
+        rounding: ``"nearest"`` (half up) or ``"truncate"``.
+        storage_bits: 0 for float, or M = 6 to 16: the pre-classified RGBA
+            grid stores each channel as k / (2^M - 1) (``order="pre"`` only).
+        alpha_encoding: ``"linear"`` or ``"sqrt"``: store the square root of
+            the opacity in M bits and use its square (report, section 3.4).
     """
 
     order: str = "post"
@@ -73,6 +97,11 @@ class RaycastOptions:
     shading: str = "none"
     phong: Phong = Phong()
     opacity_aov: bool = False
+    compositing: str = "front_to_back"
+    accumulation_bits: int = 0
+    rounding: str = "nearest"
+    storage_bits: int = 0
+    alpha_encoding: str = "linear"
 
     def __post_init__(self):
         _choice("order", self.order, ORDERS)
@@ -83,6 +112,21 @@ class RaycastOptions:
                 "the data is interpolated before classification, so there is no colour to weight)"
             )
         _choice("shading", self.shading, SHADINGS)
+        _choice("compositing", self.compositing, COMPOSITINGS)
+        _choice("rounding", self.rounding, ROUNDINGS)
+        _choice("alpha_encoding", self.alpha_encoding, ALPHA_ENCODINGS)
+        object.__setattr__(self, "accumulation_bits", _bits("accumulation_bits", self.accumulation_bits, 1, 32))
+        object.__setattr__(self, "storage_bits", _bits("storage_bits", self.storage_bits, 6, 16))
+        if self.storage_bits and self.order != "pre":
+            raise OptionError(
+                "raycast: 'storage_bits' quantizes the pre-classified RGBA grid; it needs order='pre' "
+                f"(got order={self.order!r}; with 'post' the data itself is float)"
+            )
+        if self.alpha_encoding == "sqrt" and not self.storage_bits:
+            raise OptionError(
+                "raycast: alpha_encoding='sqrt' stores sqrt(alpha) in 'storage_bits' bits; "
+                "set storage_bits (6 to 16) with order='pre'"
+            )
         if not isinstance(self.opacity_aov, bool):
             raise OptionError(f"raycast: 'opacity_aov' must be true or false (got {self.opacity_aov!r})")
         if self.shading != "none" and self.tf is None:
