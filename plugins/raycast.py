@@ -64,6 +64,28 @@ the environment emitter is seen through the volume.
    - A ``levoy`` TF (2D: value and gradient magnitude, Levoy 1988): opacity
      ``tf_alpha`` at the iso-value, falling to 0 at ``tf_radius`` voxels from
      the iso-surface (Default radius: 1)
+ * - compositing
+   - |string|
+   - ``front_to_back`` (C and A, early termination) or ``back_to_front``
+     (C only, starting from the background) (Default: ``front_to_back``)
+ * - accumulation_bits
+   - |int|
+   - 0: float32 (fog-safe, compensated); 1 to 32: fixed-point accumulation
+     buffer with that many fractional bits, exact products, every written
+     value and every sample's colour and corrected opacity rounded
+     (Default: 0)
+ * - rounding
+   - |string|
+   - Fixed-point rounding: ``nearest`` (half up) or ``truncate`` (Default:
+     ``nearest``)
+ * - storage_bits
+   - |int|
+   - 0: float; 6 to 16: the pre-classified RGBA grid stores k / (2^M - 1)
+     per channel (``order="pre"`` only) (Default: 0)
+ * - alpha_encoding
+   - |string|
+   - ``linear`` or ``sqrt`` (store sqrt(alpha) in ``storage_bits`` bits,
+     use its square) (Default: ``linear``)
  * - opacity_aov
    - |bool|
    - Also write the volume's opacity 1 - T as an image channel after R, G, B
@@ -86,7 +108,8 @@ the environment emitter is seen through the volume.
 
 KNOWN = {
     "order", "interpolation", "shading", "ambient", "diffuse", "specular", "shininess",
-    "tf_iso", "tf_radius", "opacity_aov", "samples_per_voxel", "termination", "tf", "tf_points", "tf_lo", "tf_hi",
+    "tf_iso", "tf_radius", "opacity_aov", "compositing", "accumulation_bits", "rounding", "storage_bits",
+    "alpha_encoding", "samples_per_voxel", "termination", "tf", "tf_points", "tf_lo", "tf_hi",
     "tf_color", "tf_alpha", "tf_outside_color",
 }
 
@@ -168,6 +191,11 @@ def options_from_props(props) -> RaycastOptions:
         tf=transfer_function_from_props(props),
         shading=props.get("shading", "none"),
         opacity_aov=props.get("opacity_aov", False),
+        compositing=props.get("compositing", "front_to_back"),
+        accumulation_bits=props.get("accumulation_bits", 0),
+        rounding=props.get("rounding", "nearest"),
+        storage_bits=props.get("storage_bits", 0),
+        alpha_encoding=props.get("alpha_encoding", "linear"),
         phong=Phong(
             ambient=_float(props, "ambient", 0.2),
             diffuse=_float(props, "diffuse", 0.7),

@@ -6,11 +6,22 @@
     <default name="f" value="1"/>
     <default name="order" value="post"/>
     <default name="fog" value="0.004"/>
+    <default name="compositing" value="front_to_back"/>
+    <default name="bits" value="0"/>
+    <default name="rounding" value="nearest"/>
+    <default name="storage" value="0"/>
+    <default name="encoding" value="linear"/>
     <integrator type="raycast">
         <string name="order" value="$order"/>
         <float name="samples_per_voxel" value="$f"/>
+        <string name="compositing" value="$compositing"/>
+        <integer name="accumulation_bits" value="$bits"/>
+        <string name="rounding" value="$rounding"/>
+        <integer name="storage_bits" value="$storage"/>
+        <string name="alpha_encoding" value="$encoding"/>
+        <float name="termination" value="0"/>
         <string name="tf" value="linear"/>
-        <string name="tf_points" value="0 0 0 0 0; 1 0.7 0.7 0.75 $fog; 100 0.7 0.7 0.75 $fog;
+        <string name="tf_points" value="0 0 0 0 0; 1 0.4 0.4 0.45 $fog; 100 0.4 0.4 0.45 $fog;
                                        101 1 0.6 0.2 1; 200 1 0.6 0.2 1"/>
     </integrator>
 

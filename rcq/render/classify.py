@@ -80,6 +80,33 @@ def _voxel_points(grid: Grid):
     return u, M @ u
 
 
+def _store(color, alpha, bits: int, encoding: str):
+    """Round the voxel's colour and opacity to their stored M-bit codes.
+
+    A channel is stored as the code k = round(x (2^M - 1)), k = 0 .. 2^M - 1,
+    and read back as k / (2^M - 1) (so 0 and 1 are exact; the smallest
+    nonzero value is 1 / (2^M - 1)). With ``sqrt`` encoding the opacity's
+    square root is stored and its square used: the smallest nonzero opacity
+    becomes 1 / (2^M - 1)^2 (report, section 3.4). Colours above 1 (specular
+    highlights) saturate.
+    """
+    levels = float(2**bits - 1)
+    q = lambda v: dr.floor(dr.clip(v, 0.0, 1.0) * levels + 0.5) / levels  # noqa: E731
+    color = mi.Color3f(q(color[0]), q(color[1]), q(color[2]))
+    alpha = dr.square(q(dr.sqrt(alpha))) if encoding == "sqrt" else q(alpha)
+    return color, alpha
+
+
+def store_ref(rgb, alpha, bits: int, encoding: str):
+    """float64 twin of :func:`_store` (inputs float32-rounded, as the kernel sees them)."""
+    levels = float(2**bits - 1)
+    q = lambda v: np.floor(np.clip(v, 0.0, 1.0) * levels + 0.5) / levels  # noqa: E731
+    rgb = q(np.asarray(rgb, dtype=np.float32).astype(np.float64))
+    a32 = np.asarray(alpha, dtype=np.float32).astype(np.float64)
+    alpha = q(np.sqrt(a32)) ** 2 if encoding == "sqrt" else q(a32)
+    return rgb, alpha
+
+
 def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view) -> mi.TensorXf:
     """(Z, Y, X, 4) RGBA of every voxel (opacity-weighted colour for Goss)."""
     u, x = _voxel_points(grid)
@@ -89,6 +116,8 @@ def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view) -> mi.Tensor
     color, alpha = _classify_value(opts.tf, v, g, grid.voxel_length)
     V = mi.Vector3f(*view)
     color = _shade(opts, color, g, V, x, lights)
+    if opts.storage_bits:
+        color, alpha = _store(color, alpha, opts.storage_bits, opts.alpha_encoding)
     if opts.interpolation == "goss":
         color = color * alpha
     X, Y, Z = grid.resolution
@@ -113,6 +142,8 @@ def classify_voxels_ref(grid: Grid, opts: RaycastOptions, lights, view) -> np.nd
         rgb, alpha = opts.tf.eval_ref(v)
     if opts.shading == "phong":
         rgb = blinn_phong_ref(rgb, g, np.asarray(view, dtype=np.float64), x, lights, opts.phong)
+    if opts.storage_bits:
+        rgb, alpha = store_ref(rgb, alpha, opts.storage_bits, opts.alpha_encoding)
     if opts.interpolation == "goss":
         rgb = rgb * alpha[..., None]
     return np.concatenate([rgb, alpha[..., None]], axis=-1)
@@ -124,7 +155,8 @@ def classified_texture(grid: Grid, opts: RaycastOptions, lights, view):
     16 bytes per voxel; one grid is kept (a 512^3 RGBA grid is 2 GiB).
     """
     key = json.dumps(
-        [opts.tf.to_json(), opts.interpolation, opts.shading, repr(opts.phong),
+        [opts.tf.to_json(), opts.interpolation, opts.shading, repr(opts.phong), opts.storage_bits,
+         opts.alpha_encoding,
          [repr(li) for li in lights], [round(float(c), 6) for c in view]],
         sort_keys=True,
     )
