@@ -1,4 +1,4 @@
-"""The ``rcq`` command line: ``rcq render|sweep|scenes ...``.
+"""The ``rcq`` command line: ``rcq render|sweep|bits|scenes ...``.
 
 The only module that parses command lines. Errors are printed as one line
 ``rcq: error: ...`` and give exit status 2; a missing or unusable libLLVM
@@ -72,6 +72,25 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def cmd_bits(args) -> int:
+    from rcq.optics import precision as pr
+
+    eps, f = args.epsilon, args.samples_per_voxel
+    pr.check(eps, f)
+    print(f"epsilon = {eps:g}, f = {f:g} samples per voxel")
+    a_small = pr.corrected_opacity(eps, f)
+    t_big = pr.transmittance_of_near_opaque(eps, f)
+    for rounding in ("truncate", "nearest"):
+        sup = pr.bits_supersampling(eps, f, rounding)
+        sub = pr.bits_subsampling(eps, f, rounding)
+        print(f"  {rounding:8s}: opacity {eps:g} -> alpha' = {a_small:.6g} stays nonzero with {sup} bits; "
+              f"opacity 1 - {eps:g} -> alpha' = 1 - {t_big:.6g} stays below 1 with {sub} bits")
+    kind = "supersampling" if f > 1 else "subsampling" if f < 1 else "no resampling"
+    need = pr.bits_supersampling(eps, f) if f >= 1 else pr.bits_subsampling(eps, f)
+    print(f"{kind}: the report's rule (truncation) needs {need} bits")
+    return 0
+
+
 def cmd_scenes(args) -> int:
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     sys.path.insert(0, here)
@@ -104,6 +123,11 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
     w.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
     w.set_defaults(func=cmd_sweep)
+
+    b = sub.add_parser("bits", help="bits that keep corrected opacities representable (report, section 3.3)")
+    b.add_argument("--epsilon", type=float, required=True, help="smallest opacity (or 1 - largest), in (0, 1)")
+    b.add_argument("--samples-per-voxel", type=float, required=True, help="f, samples per voxel (> 0)")
+    b.set_defaults(func=cmd_bits)
 
     s = sub.add_parser("scenes", help="write the scenes' volume data (scenes/data)")
     s.add_argument("--out", default=None, help="output folder")

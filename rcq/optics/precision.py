@@ -1,0 +1,107 @@
+r"""Bits needed for corrected opacities (report, section 3.3), derived.
+
+With f samples per voxel, a voxel opacity :math:`\alpha` becomes the sample
+opacity :math:`\alpha' = 1 - (1-\alpha)^{1/f}`. Held with b fractional bits
+under a quantizer :math:`Q_b` (``truncate``: :math:`\lfloor x 2^b\rfloor/2^b`;
+``nearest``: :math:`\lfloor x 2^b + \tfrac12\rfloor/2^b`):
+
+**Supersampling** (f > 1), :math:`\alpha = \varepsilon` small: the sample must
+not vanish, :math:`Q_b(\alpha') > 0`.
+
+* truncate: :math:`\alpha' 2^b \ge 1 \iff b \ge -\log_2\alpha'`, so
+  :math:`b = \lceil -\log_2(1 - (1-\varepsilon)^{1/f}) \rceil`: the report's
+  formula (it writes the absolute value of the logarithm);
+* nearest: :math:`\alpha' 2^b \ge \tfrac12`, one bit fewer:
+  :math:`b = \lceil -\log_2\alpha' \rceil - 1`.
+
+**Subsampling** (f < 1), :math:`\alpha = 1 - \varepsilon`: the sample must not
+become opaque. Its transmittance is :math:`1 - \alpha' = \varepsilon^{1/f}`.
+
+* truncate (the report's model: the transmittance, truncated, must keep at
+  least one LSB, :math:`\varepsilon^{1/f} 2^b \ge 1`):
+  :math:`b = \lceil -\tfrac1f \log_2 \varepsilon \rceil`. The report prints
+  :math:`\lceil \tfrac1f \log_2\varepsilon \rceil`, which is negative: the
+  absolute value is missing, and its intermediate expression
+  :math:`1 - \sqrt[f]{1 - [1 - (1 - \varepsilon)]}` garbles
+  :math:`1 - \sqrt[f]{\varepsilon}`, which is :math:`\alpha'`, not the
+  quantity that must stay representable;
+* nearest (:math:`Q_b(\alpha') < 1 \iff \varepsilon^{1/f} 2^b > \tfrac12`):
+  :math:`b = \lfloor -\tfrac1f \log_2\varepsilon \rfloor`.
+
+For f = 1 both reduce to the bits that hold :math:`\varepsilon` itself. All
+functions are checked against a brute-force search over b in the tests.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ..errors import OptionError
+
+
+def check(epsilon: float, f: float) -> None:
+    """Raise OptionError unless 0 < epsilon < 1 and f > 0."""
+    if not (isinstance(epsilon, (int, float)) and 0 < epsilon < 1):
+        raise OptionError(f"bits: 'epsilon' must lie in (0, 1) (got {epsilon!r})")
+    if not (isinstance(f, (int, float)) and math.isfinite(f) and f > 0):
+        raise OptionError(f"bits: 'samples_per_voxel' must be > 0 (got {f!r})")
+
+
+def corrected_opacity(alpha: float, f: float) -> float:
+    """alpha' = 1 - (1 - alpha)^(1/f) in float64, accurate for small alpha."""
+    return -math.expm1(math.log1p(-alpha) / f)
+
+
+def transmittance_of_near_opaque(epsilon: float, f: float) -> float:
+    """1 - alpha' for a voxel opacity 1 - epsilon: epsilon^(1/f), exactly formed."""
+    return math.exp(math.log(epsilon) / f)
+
+
+def bits_supersampling(epsilon: float, f: float, rounding: str = "truncate") -> int:
+    """Bits for the corrected opacity of a voxel opacity epsilon to stay nonzero."""
+    check(epsilon, f)
+    a = corrected_opacity(epsilon, f)
+    b = math.ceil(-math.log2(a))
+    if rounding == "nearest":
+        b -= 1
+    elif rounding != "truncate":
+        raise OptionError(f"bits: 'rounding' must be 'truncate' or 'nearest' (got {rounding!r})")
+    return max(b, 0)
+
+
+def bits_subsampling(epsilon: float, f: float, rounding: str = "truncate") -> int:
+    """Bits for the corrected opacity of a voxel opacity 1 - epsilon to stay below 1."""
+    check(epsilon, f)
+    x = -math.log2(epsilon) / f  # -log2 of the transmittance eps^(1/f)
+    if rounding == "truncate":
+        return max(math.ceil(x), 0)
+    if rounding == "nearest":
+        return max(math.floor(x), 0)
+    raise OptionError(f"bits: 'rounding' must be 'truncate' or 'nearest' (got {rounding!r})")
+
+
+# --------------------------------------------------------------------------
+# brute force (the twin)
+
+
+def _q(x: float, b: int, rounding: str) -> int:
+    y = math.ldexp(x, b)  # exact scaling by 2^b
+    return math.floor(y + 0.5) if rounding == "nearest" else math.floor(y)
+
+
+def bits_supersampling_brute(epsilon: float, f: float, rounding: str = "truncate", b_max: int = 1100) -> int:
+    a = corrected_opacity(epsilon, f)
+    for b in range(b_max + 1):
+        if _q(a, b, rounding) > 0:
+            return b
+    raise ValueError("no bit count up to b_max")
+
+
+def bits_subsampling_brute(epsilon: float, f: float, rounding: str = "truncate", b_max: int = 1100) -> int:
+    t = transmittance_of_near_opaque(epsilon, f)
+    for b in range(b_max + 1):
+        y = math.ldexp(t, b)
+        ok = y >= 1.0 if rounding == "truncate" else y > 0.5
+        if ok:
+            return b
+    raise ValueError("no bit count up to b_max")
