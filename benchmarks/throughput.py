@@ -29,6 +29,8 @@ def main(argv=None) -> int:
     ap.add_argument("--order", default="post", choices=["post", "pre"])
     ap.add_argument("--interpolation", default="trilinear", choices=["trilinear", "goss"])
     ap.add_argument("--shading", default="none", choices=["none", "phong"])
+    ap.add_argument("--compositing", default="front_to_back", choices=["front_to_back", "back_to_front"])
+    ap.add_argument("--bits", type=int, default=0, help="accumulation buffer bits (0: float)")
     ap.add_argument("--variant", default="llvm_ad_rgb")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
@@ -42,7 +44,8 @@ def main(argv=None) -> int:
     rcq.set_variant(args.variant)
     data = sphere_density(args.n)
     integ = {"type": "raycast", "samples_per_voxel": args.f, "tf": "linear", "tf_points": BENCH_TF,
-             "order": args.order, "interpolation": args.interpolation, "shading": args.shading}
+             "order": args.order, "interpolation": args.interpolation, "shading": args.shading,
+             "compositing": args.compositing, "accumulation_bits": args.bits}
     scene = mi.load_dict(volume_scene(data, res=args.res, integrator=integ))
     renderer = scene.integrator().renderer
     renderer.count_samples = True
@@ -71,6 +74,8 @@ def main(argv=None) -> int:
         "order": args.order,
         "interpolation": args.interpolation,
         "shading": args.shading,
+        "compositing": args.compositing,
+        "accumulation_bits": args.bits,
         "first_frame_s": first,
         "frame_s": per_frame,
         "frame_s_all": times,
@@ -80,7 +85,7 @@ def main(argv=None) -> int:
         "baseline_msamples_per_s": base_rate,
         "rate_vs_baseline": samples / per_frame / 1e6 / base_rate,
     }
-    print(f"{args.order}/{args.interpolation}/{args.shading}, {args.n}^3 grid, {args.res}^2 image, f={args.f}: "
+    print(f"{args.order}/{args.interpolation}/{args.shading}/{args.compositing}/{args.bits} bits, {args.n}^3 grid, {args.res}^2 image, f={args.f}: "
           f"first frame {first:.3f} s (with compilation), "
           f"then {per_frame:.3f} s/frame, {samples / 1e6:.1f} M samples, "
           f"{result['msamples_per_s']:.0f} M samples/s; plain Dr.Jit march (128^3, 256 steps) "

@@ -1,4 +1,4 @@
-"""The ``rcq`` command line: ``rcq render|sweep|bits|scenes ...``.
+"""The ``rcq`` command line: ``rcq render|sweep|precision|bits|scenes ...``.
 
 The only module that parses command lines. Errors are printed as one line
 ``rcq: error: ...`` and give exit status 2; a missing or unusable libLLVM
@@ -72,6 +72,20 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def cmd_precision(args) -> int:
+    import json
+
+    import rcq
+    from rcq.analysis.precision_study import run_precision
+
+    rcq.set_variant(args.variant)
+    res = run_precision(args.scene, args.output, quick=args.quick, f=args.samples_per_voxel,
+                        progress=lambda line: print(line, flush=True))
+    print(json.dumps(res["fig10"]["max_within_1_lsb_from_bits"]), "-> first buffer bits with max error <= 1 LSB")
+    print(f"wrote {args.output}/precision.json and its figures")
+    return 0
+
+
 def cmd_bits(args) -> int:
     from rcq.optics import precision as pr
 
@@ -123,6 +137,14 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
     w.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
     w.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("precision", help="the report's section 3 experiments: figs. 10-13, sqrt encoding")
+    p.add_argument("scene", help="a fog scene with a <default name='fog'> (e.g. scenes/fog.xml)")
+    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.add_argument("--quick", action="store_true", help="fewer bit counts")
+    p.add_argument("--samples-per-voxel", type=float, default=1.0, help="f (default 1)")
+    p.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    p.set_defaults(func=cmd_precision)
 
     b = sub.add_parser("bits", help="bits that keep corrected opacities representable (report, section 3.3)")
     b.add_argument("--epsilon", type=float, required=True, help="smallest opacity (or 1 - largest), in (0, 1)")

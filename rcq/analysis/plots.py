@@ -56,3 +56,51 @@ def contact_sheet(result, images: dict, path: str) -> None:
     with io.atomic_path(path, ".png") as tmp:
         fig.savefig(tmp, dpi=90, format="png")
     plt.close(fig)
+
+
+def error_vs_bits_plot(curves: dict, path: str) -> None:
+    """The report's fig. 10: max and mean error (8-bit LSBs) against buffer bits."""
+    from .. import io
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, c in curves.items():
+        ax.semilogy(c["bits"], np.maximum(c["max"], 1e-6), "o-", label=f"max, {name}")
+        ax.semilogy(c["bits"], np.maximum(c["mean"], 1e-6), "s--", label=f"mean, {name}")
+    ax.axhline(1.0, color="grey", lw=0.8)
+    ax.text(ax.get_xlim()[0], 1.1, "1 LSB", color="grey", fontsize=8)
+    ax.set_xlabel("accumulation buffer bits")
+    ax.set_ylabel("error against float (8-bit LSBs)")
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    with io.atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+
+
+def image_strip(images, titles, path: str, columns: int | None = None, linear=None) -> None:
+    """A grid of images with titles; ``linear[i]``: show image i as is (no sRGB)."""
+    from .. import io
+
+    plt = _plt()
+    n = len(images)
+    columns = columns or n
+    rows = (n + columns - 1) // columns
+    fig, axes = plt.subplots(rows, columns, figsize=(2.4 * columns, 2.5 * rows), squeeze=False)
+    for k, ax in enumerate(axes.ravel()):
+        ax.set_xticks([])
+        ax.set_yticks([])
+        if k >= n:
+            ax.axis("off")
+            continue
+        img = images[k]
+        if linear is not None and linear[k]:
+            ax.imshow(np.clip(img, 0, 1))
+        else:
+            ax.imshow(io.srgb8(img))
+        ax.set_title(titles[k], fontsize=7)
+    fig.tight_layout()
+    with io.atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)

@@ -1,0 +1,124 @@
+"""The report's section 3 experiments (figs. 10-13, section 3.4) on a fog scene.
+
+``rcq precision scenes/fog.xml -o DIR`` writes into DIR:
+
+* ``fig10_error_vs_bits.png`` / ``fig10.csv``: maximum and mean absolute error,
+  in units of the 8-bit output's LSB (1/255 of linear radiance 1), of
+  fixed-point accumulation buffers of 8 to 24 bits against the float
+  result, front to back and back to front;
+* ``fig11_fog_lsb.png``: fog whose opacity is the LSB of 6 to 16 bits (stored
+  at that precision);
+* ``fig12_13_buffers.png``: renders at buffer sizes 8, 10, 12, 14, 16, 20 with
+  fog stored at 12 bits, and their difference images against float;
+* ``sqrt_encoding.png`` / ``sqrt.csv``: thin fog stored in 8 bits linear,
+  8 bits square-root encoded and 16 bits linear, errors against float;
+* ``precision.json``: every number above.
+
+The reference is the float mode: compensated float32, within 1e-6 of the
+float64 twin on these sequences (``tests/optics/test_fixedpoint.py``), far
+below the 1/255 unit. The scene must have ``<default>``s named ``fog`` (the
+fog opacity per voxel), as ``scenes/fog.xml`` has; bits, storage and order are
+set as raycast options.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+
+import numpy as np
+
+from .. import io
+from ..scene import load_scene, render
+
+LSB = 1.0 / 255.0
+
+
+def _render(scene_path, fog, spp=None, **opts):
+    scene = load_scene(scene_path, fog=repr(float(fog)))
+    scene.integrator().set_options(**opts)
+    return render(scene, spp=spp)[..., :3].astype(np.float64)
+
+
+def _save_csv(path, header, rows):
+    with io.atomic_path(path, ".csv") as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+
+
+def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: float = 1.0,
+                  progress=print) -> dict:
+    from .plots import error_vs_bits_plot, image_strip
+
+    os.makedirs(out_dir, exist_ok=True)
+    results: dict = {"scene": scene_path, "f": f, "unit": "8-bit LSB (1/255)"}
+
+    # Fig. 10: buffer bits against error, fog at the 12-bit LSB.
+    fog = 2.0**-12
+    buffer_bits = [8, 12, 16, 20, 24] if quick else list(range(8, 25))
+    rows, curves = [], {}
+    for comp in ("front_to_back", "back_to_front"):
+        ref = _render(scene_path, fog, samples_per_voxel=f, compositing=comp)
+        mx, mean = [], []
+        for b in buffer_bits:
+            img = _render(scene_path, fog, samples_per_voxel=f, compositing=comp, accumulation_bits=b)
+            err = np.abs(img - ref) / LSB
+            mx.append(float(err.max()))
+            mean.append(float(err.mean()))
+            rows.append([comp, b, mx[-1], mean[-1]])
+        curves[comp] = {"bits": buffer_bits, "max": mx, "mean": mean}
+        progress(f"fig. 10 ({comp}): buffer 8..24 bits, max error {mx[0]:.1f} -> {mx[-1]:.3f} LSB")
+    _save_csv(os.path.join(out_dir, "fig10.csv"), ["compositing", "bits", "max_lsb", "mean_lsb"], rows)
+    error_vs_bits_plot(curves, os.path.join(out_dir, "fig10_error_vs_bits.png"))
+    first_within = {c: next((b for b, m in zip(v["bits"], v["max"], strict=True) if m <= 1.0), None)
+                    for c, v in curves.items()}
+    results["fig10"] = {"fog_opacity": fog, "curves": curves, "max_within_1_lsb_from_bits": first_within}
+
+    # Fig. 11: fog at the LSB of M bits, stored at M bits.
+    storage = [6, 8, 12, 16] if quick else [6, 8, 10, 12, 14, 16]
+    imgs11 = []
+    for m in storage:
+        imgs11.append(_render(scene_path, 2.0**-m, order="pre", samples_per_voxel=f, storage_bits=m))
+    image_strip(imgs11, [f"fog = 2^-{m}, stored in {m} bits" for m in storage],
+                os.path.join(out_dir, "fig11_fog_lsb.png"))
+    results["fig11"] = {"bits": storage, "mean_image": [float(i.mean()) for i in imgs11]}
+    progress(f"fig. 11: fog at the LSB of {storage[0]}..{storage[-1]} bits")
+
+    # Figs. 12-13: buffer sizes with fog stored at 12 bits (its LSB).
+    fog12 = 1.0 / (2**12 - 1)
+    ref = _render(scene_path, fog12, order="pre", samples_per_voxel=f, storage_bits=12)
+    sizes = [8, 12, 16] if quick else [8, 10, 12, 14, 16, 20]
+    imgs, diffs, stats = [], [], []
+    for b in sizes:
+        img = _render(scene_path, fog12, order="pre", samples_per_voxel=f, storage_bits=12, accumulation_bits=b)
+        d = np.abs(img - ref)
+        imgs.append(img)
+        diffs.append(np.clip(d / (8 * LSB), 0, 1))  # 8 LSB -> white
+        stats.append({"bits": b, "max_lsb": float(d.max() / LSB), "mean_lsb": float(d.mean() / LSB)})
+    image_strip(imgs + diffs, [f"buffer {b} bits" for b in sizes] + [f"|diff| x32, {b} bits" for b in sizes],
+                os.path.join(out_dir, "fig12_13_buffers.png"), columns=len(sizes), linear=[False] * len(sizes) +
+                [True] * len(sizes))
+    results["fig12_13"] = stats
+    progress("figs. 12-13: buffer sizes " + ", ".join(f"{s['bits']}: {s['max_lsb']:.1f}" for s in stats)
+             + " LSB max error")
+
+    # Section 3.4: square-root opacity encoding.
+    thin = 1e-4
+    ref = _render(scene_path, thin, order="pre", samples_per_voxel=f)
+    cases = [("linear 8 bits", 8, "linear"), ("sqrt 8 bits", 8, "sqrt"), ("linear 16 bits", 16, "linear")]
+    sq_imgs, sq_rows = [ref], []
+    for label, m, enc in cases:
+        img = _render(scene_path, thin, order="pre", samples_per_voxel=f, storage_bits=m, alpha_encoding=enc)
+        d = np.abs(img - ref) / LSB
+        sq_imgs.append(img)
+        sq_rows.append([label, float(d.max()), float(d.mean())])
+    _save_csv(os.path.join(out_dir, "sqrt.csv"), ["storage", "max_lsb", "mean_lsb"], sq_rows)
+    image_strip(sq_imgs, ["float storage"] + [r[0] for r in sq_rows], os.path.join(out_dir, "sqrt_encoding.png"))
+    results["sqrt"] = {"fog_opacity": thin, "rows": sq_rows}
+    progress("sqrt encoding: " + ", ".join(f"{r[0]}: {r[2]:.2f}" for r in sq_rows) + " LSB mean error")
+
+    with io.atomic_path(os.path.join(out_dir, "precision.json"), ".json") as tmp, open(tmp, "w") as fh:
+        json.dump(results, fh, indent=2)
+    return results

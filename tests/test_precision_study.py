@@ -1,0 +1,29 @@
+"""rcq precision: the report's figs. 10-13 and the sqrt encoding, measured."""
+
+import json
+
+from rcq import cli
+from tests.conftest import scene_path
+
+
+def test_precision_study_quick(tmp_path, capsys):
+    out = tmp_path / "p"
+    assert cli.main(["precision", scene_path("fog.xml"), "-o", str(out), "--quick"]) == 0
+    printed = capsys.readouterr().out
+    assert "fig. 10" in printed and "sqrt encoding" in printed
+    for name in ("fig10_error_vs_bits.png", "fig10.csv", "fig11_fog_lsb.png", "fig12_13_buffers.png",
+                 "sqrt_encoding.png", "sqrt.csv", "precision.json"):
+        assert (out / name).stat().st_size > 100, name
+    res = json.load(open(out / "precision.json"))
+    for comp, c in res["fig10"]["curves"].items():
+        # Error falls as bits rise (8 -> 24 bits), from several LSBs to far below one.
+        assert c["max"][0] > 1.0 and c["max"][-1] < 0.01, comp
+        assert all(b <= a * 1.05 + 1e-3 for a, b in zip(c["max"], c["max"][1:], strict=False)), c["max"]
+        assert c["mean"][-1] < c["mean"][0]
+    # Figs. 12-13: the 8-bit buffer is off by more than an LSB, 16 bits by less.
+    stats = {s["bits"]: s for s in res["fig12_13"]}
+    assert stats[8]["max_lsb"] > 1.0 and stats[16]["max_lsb"] < 1.0
+    # Section 3.4: sqrt at 8 bits beats linear 8 bits; linear 16 beats both.
+    rows = {r[0]: r for r in res["sqrt"]["rows"]}
+    assert rows["sqrt 8 bits"][2] < rows["linear 8 bits"][2]
+    assert rows["linear 16 bits"][2] < rows["sqrt 8 bits"][2]
