@@ -85,7 +85,8 @@ def main(argv=None) -> int:
         "baseline_msamples_per_s": base_rate,
         "rate_vs_baseline": samples / per_frame / 1e6 / base_rate,
     }
-    print(f"{args.order}/{args.interpolation}/{args.shading}/{args.compositing}/{args.bits} bits, {args.n}^3 grid, {args.res}^2 image, f={args.f}: "
+    print(f"{args.order}/{args.interpolation}/{args.shading}/{args.compositing}/{args.bits} bits, "
+          f"{args.n}^3 grid, {args.res}^2 image, f={args.f}: "
           f"first frame {first:.3f} s (with compilation), "
           f"then {per_frame:.3f} s/frame, {samples / 1e6:.1f} M samples, "
           f"{result['msamples_per_s']:.0f} M samples/s; plain Dr.Jit march (128^3, 256 steps) "
