@@ -16,9 +16,10 @@ def _register_current() -> None:
     variant = mi.variant()
     if variant is None or not variant.startswith(("llvm_", "cuda_")):
         return  # raycast is a Dr.Jit kernel: JIT variants only
-    from .plugins import raycast
+    from .plugins import exact, raycast
 
     mi.register_integrator("raycast", raycast.create)
+    mi.register_integrator("rcq_exact", exact.create)
 
 
 def _on_variant_change(old: str | None, new: str | None) -> None:

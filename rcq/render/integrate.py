@@ -57,13 +57,31 @@ class VolumeRenderer:
         if self._grid is None or key != self._grid_key:
             self._grid = find_grid(scene)
             self._grid_key = key
-            if self.options.physical and self._grid.albedo not in (None, 0.0):
-                warnings.warn(
-                    "raycast: physical mode models absorption only; the medium's albedo "
-                    f"({self._grid.albedo}) is ignored, so in-scattered light is missing",
-                    stacklevel=2,
-                )
+            g = self._grid
+            if self.options.physical and g.albedo != 0.0:
+                if g.albedo is None:
+                    warnings.warn("raycast: the medium's albedo is not a constant; physical mode renders "
+                                  "absorption only (no scattering)", stacklevel=2)
+                elif not scene_lights(scene):
+                    warnings.warn(
+                        f"raycast: albedo {g.albedo} but no 'directional' or 'point' emitter: physical mode "
+                        "scatters only those lights' light (not the environment's), so none is added",
+                        stacklevel=2,
+                    )
         return self._grid
+
+    def scattering(self, scene):
+        """(albedo, g) when single scattering is to be added, else None."""
+        g = self._grid
+        if not self.options.physical or not g.albedo or g.albedo is None:
+            return None
+        if not scene_lights(scene):
+            return None
+        if g.phase_g is None:
+            raise SceneError(
+                f"raycast: single scattering knows the 'isotropic' and 'hg' phase functions, not {g.phase_name}"
+            )
+        return (float(g.albedo), float(g.phase_g))
 
     def check(self, scene) -> None:
         """Raise the scene's problems (SceneError) before anything is traced."""
@@ -77,6 +95,9 @@ class VolumeRenderer:
     def sample(self, scene, ray, active=True):
         grid = self.grid(scene)
         lights, view = (), (0.0, 0.0, 1.0)
+        scatter = self.scattering(scene)
+        if scatter is not None:
+            lights = scene_lights(scene)
         if self.options.shading != "none":
             lights = scene_lights(scene)
             if not lights:
@@ -94,7 +115,8 @@ class VolumeRenderer:
             L_env = env.eval(si, active)
         back_to_front = self.options.compositing == "back_to_front"
         bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
-        C, T, steps = march(grid, self.options, ray.o, ray.d, ray.maxt, active, lights, view, background=bg)
+        C, T, steps = march(grid, self.options, ray.o, ray.d, ray.maxt, active, lights, view, background=bg,
+                            scatter=scatter)
         if self.count_samples:
             self.last_steps = steps
             dr.schedule(steps)

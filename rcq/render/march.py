@@ -26,6 +26,7 @@ from ..optics import compositors
 from ..optics.opacity import neg_log1m
 from .classify import make_classifier
 from .options import RaycastOptions
+from .scatter import make_source
 from .volume import Grid
 
 
@@ -62,12 +63,14 @@ def _local_ray(grid: Grid, o, d):
 
 @dr.syntax
 def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=(0.0, 0.0, 1.0),
-          background=None):
+          background=None, scatter=None):
     """Composite along rays ``o + t d``; returns ``(C or None, T or None, steps)``.
 
     Front to back, ``C`` is the composited emission (None in physical mode)
     and ``T`` the transmittance; back to front, ``C`` starts from
     ``background`` (``mi.Color3f``) and includes it, and ``T`` is None.
+    ``scatter`` = ``(albedo, g)`` adds single scattering of ``lights`` in
+    physical mode (:mod:`rcq.render.scatter`).
 
     ``lights`` (:class:`~rcq.optics.shade.Light`) shade the samples when
     ``opts.shading`` asks for it; ``view`` is the direction towards the
@@ -92,7 +95,10 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     # Only plain callables and Dr.Jit values may be read inside the loop:
     # dataclasses there would become (checked) loop state.
     classify = make_classifier(grid, opts, lights, view, V=-mi.Vector3f(d))
-    with_color = classify is not None
+    source = None
+    if classify is None and scatter is not None:
+        source = make_source(grid, lights, scatter[0], scatter[1], dt, d)
+    with_color = classify is not None or source is not None
     comp = compositors.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination,
                             with_color)
     reverse = comp.reverse
@@ -106,12 +112,14 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
         e = dr.select(j + 1.0 >= n, t1, dr.minimum(dr.fma(j + 1.0, dt, t0), t1))
         length = e - s
         p = a + b * (0.5 * (s + e))
-        if with_color:
+        if classify is not None:
             color, alpha = classify(p, dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))
             tau = neg_log1m(alpha) * (length * inv_h)
         else:
-            color = None
             tau = dr.maximum(tex.eval(p)[0], 0.0) * sigma_scale * length
+            color = None
+            if source is not None:
+                color = source(dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))
         acc = comp.step(acc, tau, color)
         i += 1.0
         active &= i < n

@@ -38,6 +38,8 @@ class Grid:
     scale: float = 1.0  # the medium's sigma_t scale
     albedo: float | None = 0.0  # constant albedo, None if not constant
     shape_id: str = ""
+    phase_g: float | None = 0.0  # HG g (0: isotropic); None: a phase function raycast does not know
+    phase_name: str = "IsotropicPhaseFunction"
     texture: object = field(default=None, repr=False)
     _classified: dict = field(default_factory=dict, repr=False)
 
@@ -147,12 +149,20 @@ def find_grid(scene) -> Grid:
     if "albedo.value.value" in params:
         albedo = float(np.array(params["albedo.value.value"]).ravel()[0])
     scale = float(params["scale"]) if "scale" in params else 1.0
+    phase_name = med.phase_function().class_name()
+    phase_g = None
+    if phase_name == "IsotropicPhaseFunction":
+        phase_g = 0.0
+    elif phase_name == "HGPhaseFunction" and "phase_function.g" in params:
+        phase_g = float(np.array(params["phase_function.g"]).ravel()[0])
     grid = Grid(
         data=data,
         to_local=_parse_to_local(str(med)),
         scale=scale,
         albedo=albedo,
         shape_id=shape.id(),
+        phase_g=phase_g,
+        phase_name=phase_name,
     )
     grid.make_texture()
     _check_against_mitsuba(grid, med)

@@ -1,0 +1,65 @@
+"""The ``rcq_exact`` integrator plugin: exact absorption-only reference.
+
+No options. It renders ``L_env * exp(-tau)`` per camera ray, with the
+optical depth tau integrated exactly (float64) through the gridvolume's
+trilinear interpolant (:mod:`rcq.analysis.reference`): no sampling error
+along the ray, the same pixel sampling as any other integrator given the
+same sampler and seed. Only for absorption-only scenes (emission is not
+modelled); other shapes are not drawn.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from rcq.analysis.reference import optical_depth_exact
+from rcq.errors import OptionError
+from rcq.render.volume import find_grid
+
+_CLASSES: dict = {}
+
+
+def integrator_class():
+    variant = mi.variant()
+    if variant not in _CLASSES:
+
+        class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
+            __doc__ = __doc__
+
+            def __init__(self, props):
+                super().__init__(props)
+                unknown = [k for k in props.keys()]
+                if unknown:
+                    raise OptionError(f"rcq_exact: takes no options (got {', '.join(map(repr, unknown))})")
+                self._grid = None
+
+            def sample(self, scene, sampler, ray, medium=None, active=True):
+                if self._grid is None:
+                    self._grid = find_grid(scene)
+                o = np.array(ray.o, dtype=np.float64).T
+                d = np.array(ray.d, dtype=np.float64).T
+                tau = optical_depth_exact(self._grid, o, d)
+                T = mi.Float(np.exp(-tau).astype(np.float32))
+                L = dr.zeros(mi.Spectrum, dr.width(ray.d))
+                env = scene.environment()
+                if env is not None:
+                    si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.d))
+                    si.wi = -ray.d
+                    si.t = dr.inf
+                    L = T * env.eval(si, active)
+                return L, mi.Bool(active), []
+
+            def aov_names(self):
+                return []
+
+            def to_string(self):
+                return "ExactAbsorptionIntegrator[]"
+
+        _CLASSES[variant] = ExactAbsorptionIntegrator
+    return _CLASSES[variant]
+
+
+def create(props):
+    return integrator_class()(props)

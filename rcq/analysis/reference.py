@@ -1,0 +1,82 @@
+r"""Exact references for absorption-only scenes, in float64.
+
+Along a ray :math:`u(t) = a + t\,b` (unit-cube coordinates), the
+``gridvolume`` interpolant is trilinear between the planes of voxel centres
+:math:`u_k = (i + \tfrac12)/N_k` and constant in each axis beyond the first
+and last centre (clamping). Between consecutive crossings of those planes it
+is a product of three affine functions of t, a cubic; two-point
+Gauss-Legendre quadrature integrates cubics exactly. So
+
+.. math::
+
+    \tau = s \int_{t_0}^{t_1} \sigma_t(u(t))\,dt
+         = s \sum_j \frac{\ell_j}{2}\big(\sigma(t_j^-) + \sigma(t_j^+)\big),
+    \qquad t_j^\pm = m_j \pm \frac{\ell_j}{2\sqrt3},
+
+over the pieces j (midpoint :math:`m_j`, length :math:`\ell_j`), is exact up
+to float64 rounding: no sampling error at all. (Dr.Jit's
+``drjit.dda.integrate`` computes the same integral, but over an
+interpolant whose values sit at grid *points*; gridvolume's sit at cell
+*centres*, with clamping, so the planes here are shifted by half a voxel and
+the clamped border pieces are added.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..render.march_ref import unit_box_interval_ref
+from ..render.volume import Grid, trilinear_ref
+
+_G = 1.0 / np.sqrt(3.0)
+
+
+def optical_depth_exact(grid: Grid, o: np.ndarray, d: np.ndarray, maxt=np.inf) -> np.ndarray:
+    """tau = scale * integral of sigma_t along rays o + t d (N, 3), world units, float64."""
+    o = np.asarray(o, dtype=np.float64)
+    d = np.asarray(d, dtype=np.float64)
+    M = grid.to_local
+    a = o @ M[:3, :3].T + M[:3, 3]
+    b = d @ M[:3, :3].T
+    hit, tn, tf = unit_box_interval_ref(a, b)
+    t0 = np.where(hit, np.maximum(tn, 0.0), 0.0)
+    t1 = np.where(hit, np.minimum(tf, maxt), 0.0)
+    t1 = np.maximum(t1, t0)
+    breaks = [t0[:, None], t1[:, None]]
+    for k, n in enumerate(grid.resolution):
+        centres = (np.arange(n) + 0.5) / n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tk = (centres[None, :] - a[:, k : k + 1]) / b[:, k : k + 1]
+        tk = np.where(np.isfinite(tk), tk, t0[:, None])
+        breaks.append(np.clip(tk, t0[:, None], t1[:, None]))
+    t = np.sort(np.concatenate(breaks, axis=1), axis=1)
+    length = np.diff(t, axis=1)
+    mid = 0.5 * (t[:, 1:] + t[:, :-1])
+    tau = np.zeros(o.shape[0])
+    data = grid.data.astype(np.float64)
+    for sign in (-1.0, 1.0):
+        tg = mid + sign * _G * 0.5 * length
+        p = a[:, None, :] + tg[..., None] * b[:, None, :]
+        sigma = np.maximum(trilinear_ref(data, p), 0.0)
+        tau += np.sum(0.5 * length * sigma, axis=1)
+    return grid.scale * tau
+
+
+def optical_depth_brute(grid: Grid, o, d, steps: int = 20000, maxt=np.inf) -> np.ndarray:
+    """Midpoint rule with many steps: the brute-force check of the exact one."""
+    o = np.asarray(o, dtype=np.float64)
+    d = np.asarray(d, dtype=np.float64)
+    M = grid.to_local
+    a = o @ M[:3, :3].T + M[:3, 3]
+    b = d @ M[:3, :3].T
+    hit, tn, tf = unit_box_interval_ref(a, b)
+    t0 = np.where(hit, np.maximum(tn, 0.0), 0.0)
+    t1 = np.maximum(np.where(hit, np.minimum(tf, maxt), 0.0), t0)
+    tau = np.zeros(o.shape[0])
+    dt = (t1 - t0) / steps
+    data = grid.data.astype(np.float64)
+    for s in range(0, steps, 1000):
+        ts = t0[:, None] + (np.arange(s, min(s + 1000, steps))[None, :] + 0.5) * dt[:, None]
+        p = a[:, None, :] + ts[..., None] * b[:, None, :]
+        tau += np.sum(np.maximum(trilinear_ref(data, p), 0.0), axis=1) * dt
+    return grid.scale * tau

@@ -1,0 +1,96 @@
+"""Single scattering in physical mode: kernels and the volpath check."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.analysis.batches import render_batches
+from rcq.analysis.reference import optical_depth_exact
+from rcq.analysis.stats import agreement
+from rcq.render import scatter
+from rcq.render.volume import find_grid
+from rcq.scene import load_scene
+from tests.conftest import grid_scene, scene_path
+
+
+@pytest.mark.parametrize("g", [0.0, 0.3, -0.6, 0.9])
+def test_hg_matches_mitsuba(rng, g):
+    med = mi.load_dict({"type": "heterogeneous", "phase": {"type": "hg", "g": g},
+                        "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(np.ones((2, 2, 2, 1), np.float32))}})
+    wi = rng.normal(size=(500, 3))
+    wo = rng.normal(size=(500, 3))
+    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    mei = dr.zeros(mi.MediumInteraction3f, 500)
+    mei.wi = mi.Vector3f(*wi.T.astype(np.float32))
+    theirs = np.array(med.phase_function().eval_pdf(mi.PhaseFunctionContext(None), mei,
+                                                    mi.Vector3f(*wo.T.astype(np.float32)))[1])
+    ours = np.array(scatter.hg(mi.Float(np.sum(wi * wo, 1).astype(np.float32)), g))
+    ref = scatter.hg_ref(np.sum(wi * wo, 1), g)
+    np.testing.assert_allclose(ours, theirs, rtol=1e-4)
+    np.testing.assert_allclose(ours, ref, rtol=1e-5)
+
+
+def test_shadow_march_matches_exact_optical_depth(rng):
+    data = rng.uniform(0, 1, (6, 7, 5)).astype(np.float32)
+    grid = find_grid(mi.load_dict(grid_scene(data, scale=1.5)))
+    x = rng.uniform(-0.9, 0.9, (2000, 3))
+    w = rng.normal(size=(2000, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    M = mi.Transform4f(grid.to_local.astype(np.float32).tolist())
+    dt = grid.voxel_length / 16
+    T = np.array(scatter.shadow_transmittance(grid, mi.Point3f(*x.T.astype(np.float32)),
+                                              mi.Vector3f(*w.T.astype(np.float32)), mi.Float(np.inf),
+                                              mi.Float(dt), M))
+    T_exact = np.exp(-optical_depth_exact(grid, x, w))
+    # Midpoint rule at h/16 on a piecewise cubic: error O(dt^2 |sigma''|) per
+    # unit length, plus float32 positions: 1e-3 is a loose bound.
+    assert np.abs(T - T_exact).max() < 1e-3
+    assert np.abs(T - T_exact).mean() < 1e-4
+
+
+RES = 20
+
+
+@pytest.fixture(scope="module")
+def volpath_single():
+    scene = load_scene(scene_path("scatter.xml"), res=RES, max_depth=2)
+    return scene, render_batches(scene, scene.integrator(), batches=8, spp=128, seed0=500)
+
+
+def _raycast(scene, f=8.0):
+    integ = mi.load_dict({"type": "raycast", "samples_per_voxel": f, "termination": 0.0})
+    return render_batches(scene, integ, batches=4, spp=32, seed0=0)
+
+
+def _floor(vp):
+    # Where volpath's rare scattering events never happened in a pixel, its
+    # sample variance is 0 but its true variance is not: floor the standard
+    # error at one sample's worth at the brightest pixel's level.
+    return float(vp.mean(axis=0).max()) / (vp.shape[0] * 128)
+
+
+def test_single_scattering_agrees_with_volpath_max_depth_2(volpath_single):
+    scene, vp = volpath_single
+    verdict, _ = agreement(_raycast(scene), vp, alpha=0.001, floor=_floor(vp))
+    print(verdict)
+    assert verdict.passed, str(verdict)
+    assert vp.mean() > 0.005  # there is scattered light to compare
+
+
+def test_wrong_phase_function_is_detected(volpath_single, monkeypatch):
+    # Deliberately wrong: isotropic instead of the scene's HG g = 0.3.
+    scene, vp = volpath_single
+    monkeypatch.setattr(scatter, "hg", lambda cos_theta, g: scatter.INV_4PI + 0.0 * cos_theta)
+    verdict, _ = agreement(_raycast(scene), vp, alpha=0.001, floor=_floor(vp))
+    print(verdict)
+    assert not verdict.passed, str(verdict)
+
+
+def test_missing_shadow_is_detected(volpath_single, monkeypatch):
+    scene, vp = volpath_single
+    monkeypatch.setattr(scatter, "shadow_transmittance", lambda *a: mi.Float(1.0))
+    verdict, _ = agreement(_raycast(scene), vp, alpha=0.001, floor=_floor(vp))
+    print(verdict)
+    assert not verdict.passed, str(verdict)
