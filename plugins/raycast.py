@@ -86,6 +86,16 @@ the environment emitter is seen through the volume.
    - |string|
    - ``linear`` or ``sqrt`` (store sqrt(alpha) in ``storage_bits`` bits,
      use its square) (Default: ``linear``)
+ * - shadow_samples_per_voxel
+   - |float|
+   - Rate of the shadow march that single scattering (physical mode, albedo
+     > 0, directional/point lights) does from every sample towards each
+     light; capped at ``samples_per_voxel`` (Default: 2)
+ * - opacity_correction
+   - |bool|
+   - false: every sample gets the opacity of a whole voxel length whatever
+     the step (the error section 3.3 corrects; for demonstrations)
+     (Default: true)
  * - opacity_aov
    - |bool|
    - Also write the volume's opacity 1 - T as an image channel after R, G, B
@@ -107,10 +117,11 @@ the environment emitter is seen through the volume.
 """
 
 KNOWN = {
-    "order", "interpolation", "shading", "ambient", "diffuse", "specular", "shininess",
-    "tf_iso", "tf_radius", "opacity_aov", "compositing", "accumulation_bits", "rounding", "storage_bits",
-    "alpha_encoding", "samples_per_voxel", "termination", "tf", "tf_points", "tf_lo", "tf_hi",
-    "tf_color", "tf_alpha", "tf_outside_color",
+    "order", "interpolation", "samples_per_voxel", "termination",
+    "tf", "tf_points", "tf_lo", "tf_hi", "tf_color", "tf_alpha", "tf_outside_color", "tf_iso", "tf_radius",
+    "shading", "ambient", "diffuse", "specular", "shininess",
+    "compositing", "accumulation_bits", "rounding", "storage_bits", "alpha_encoding",
+    "opacity_aov", "opacity_correction", "shadow_samples_per_voxel",
 }
 
 
@@ -191,6 +202,8 @@ def options_from_props(props) -> RaycastOptions:
         tf=transfer_function_from_props(props),
         shading=props.get("shading", "none"),
         opacity_aov=props.get("opacity_aov", False),
+        opacity_correction=props.get("opacity_correction", True),
+        shadow_samples_per_voxel=props.get("shadow_samples_per_voxel", 2.0),
         compositing=props.get("compositing", "front_to_back"),
         accumulation_bits=props.get("accumulation_bits", 0),
         rounding=props.get("rounding", "nearest"),

@@ -1,4 +1,7 @@
-"""The ``rcq`` command line: ``rcq render|sweep|precision|bits|scenes ...``.
+"""The ``rcq`` command line: ``rcq render|sweep|compare|precision|bits|scenes ...``.
+
+Exit status: 0 on success, 2 on an error, 1 when ``compare`` finds
+raycast and volpath disagree.
 
 The only module that parses command lines. Errors are printed as one line
 ``rcq: error: ...`` and give exit status 2; a missing or unusable libLLVM
@@ -72,6 +75,31 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def _typed(value: str):
+    low = value.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    try:
+        return float(value)
+    except ValueError:
+        return value
+
+
+def cmd_compare(args) -> int:
+    import rcq
+    from rcq.analysis.compare import format_table, run_compare
+
+    rcq.set_variant(args.variant)
+    opts = {k: _typed(v) for k, v in _defines(args.raycast).items()}
+    res = run_compare(args.scene, args.output, res=args.res, quick=args.quick, defines=_defines(args.define),
+                      raycast_options=opts, progress=lambda line: print(line, flush=True))
+    print(format_table(res))
+    verdict = res["agreement"]
+    print(f"{'PASS' if verdict['passed'] else 'FAIL'}: raycast and volpath "
+          f"{'agree' if verdict['passed'] else 'disagree'} (see {args.output}/t_image.png)")
+    return 0 if verdict["passed"] else 1
+
+
 def cmd_precision(args) -> int:
     import json
 
@@ -137,6 +165,17 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
     w.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
     w.set_defaults(func=cmd_sweep)
+
+    c = sub.add_parser("compare", help="raycast against volpath: statistical agreement and speed against error")
+    c.add_argument("scene", help="a physical-mode scene (no TF), e.g. scenes/absorb.xml or scenes/scatter.xml")
+    c.add_argument("-o", "--output", required=True, help="output folder")
+    c.add_argument("--res", type=int, default=48, help="image size (default 48)")
+    c.add_argument("--quick", action="store_true", help="fewer settings and samples")
+    c.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene defaults")
+    c.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
+                   help="raycast options for the agreement check, e.g. opacity_correction=false")
+    c.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    c.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("precision", help="the report's section 3 experiments: figs. 10-13, sqrt encoding")
     p.add_argument("scene", help="a fog scene with a <default name='fog'> (e.g. scenes/fog.xml)")

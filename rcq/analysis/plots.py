@@ -104,3 +104,45 @@ def image_strip(images, titles, path: str, columns: int | None = None, linear=No
     with io.atomic_path(path, ".png") as tmp:
         fig.savefig(tmp, dpi=90, format="png")
     plt.close(fig)
+
+
+def speed_vs_error_plot(rows, path: str) -> None:
+    """Log-log RMSE against render seconds, one curve per method."""
+    from .. import io
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    for method, marker in (("raycast", "o-"), ("volpath", "s-")):
+        pts = [(r["seconds"], max(r["rmse"], 1e-9), r["setting"]) for r in rows if r["method"] == method]
+        if not pts:
+            continue
+        ax.loglog([p[0] for p in pts], [p[1] for p in pts], marker, label=method)
+        for s, e, label in pts:
+            ax.annotate(label, (s, e), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    for target in (1e-2, 1e-3):
+        ax.axhline(target, color="grey", lw=0.6, ls=":")
+    ax.set_xlabel("seconds per image (after warm-up)")
+    ax.set_ylabel("RMSE against the reference")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    with io.atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+
+
+def t_image_plot(t_img, path: str, title: str) -> None:
+    """The per-pixel Welch t image, diverging colours clipped at |t| = 5."""
+    from .. import io
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(4.5, 4.2))
+    im = ax.imshow(np.clip(t_img, -5, 5), cmap="RdBu_r", vmin=-5, vmax=5)
+    fig.colorbar(im, ax=ax, shrink=0.8, label="t (raycast - volpath)")
+    ax.set_title(title[:90] + ("..." if len(title) > 90 else ""), fontsize=6)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    fig.tight_layout()
+    with io.atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)

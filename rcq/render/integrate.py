@@ -86,6 +86,7 @@ class VolumeRenderer:
     def check(self, scene) -> None:
         """Raise the scene's problems (SceneError) before anything is traced."""
         self.grid(scene)
+        self.scattering(scene)
         if self.options.shading != "none" and not scene_lights(scene):
             raise SceneError(
                 f"raycast: shading={self.options.shading!r} needs a 'directional' or 'point' "

@@ -87,6 +87,8 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
 
     h = grid.voxel_length
     dt = dr.opaque(mi.Float, h / opts.samples_per_voxel)
+    # Without opacity correction every sample weighs as a whole voxel length.
+    corrected = opts.opacity_correction
     inv_h = dr.opaque(mi.Float, 1.0 / h)
     sigma_scale = dr.opaque(mi.Float, grid.scale)
     n = dr.select(active, dr.ceil((t1 - t0) / dt), 0.0)
@@ -97,7 +99,8 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     classify = make_classifier(grid, opts, lights, view, V=-mi.Vector3f(d))
     source = None
     if classify is None and scatter is not None:
-        source = make_source(grid, lights, scatter[0], scatter[1], dt, d)
+        f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
+        source = make_source(grid, lights, scatter[0], scatter[1], dr.opaque(mi.Float, h / f_shadow), d)
     with_color = classify is not None or source is not None
     comp = compositors.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination,
                             with_color)
@@ -114,9 +117,9 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
         p = a + b * (0.5 * (s + e))
         if classify is not None:
             color, alpha = classify(p, dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))
-            tau = neg_log1m(alpha) * (length * inv_h)
+            tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
         else:
-            tau = dr.maximum(tex.eval(p)[0], 0.0) * sigma_scale * length
+            tau = dr.maximum(tex.eval(p)[0], 0.0) * sigma_scale * (length if corrected else h)
             color = None
             if source is not None:
                 color = source(dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))

@@ -76,6 +76,13 @@ class RaycastOptions:
         phong: the Blinn-Phong coefficients.
         opacity_aov: also output the volume's opacity 1 - T per pixel (an
             extra image channel after R, G, B).
+        shadow_samples_per_voxel: rate of the shadow march of single
+            scattering (capped at f): transmittance towards a light is smooth,
+            and the march costs this many samples per voxel for every camera
+            sample.
+        opacity_correction: False gives every sample the opacity of a whole
+            voxel length whatever the step (the error the report's section
+            3.3 corrects): for demonstrations and for checking the checks.
         compositing: ``"front_to_back"`` (C and A) or ``"back_to_front"``
             (C only, starting from the background; no early termination).
         accumulation_bits: 0 for float, or N = 1 to 32: the accumulation
@@ -97,6 +104,8 @@ class RaycastOptions:
     shading: str = "none"
     phong: Phong = Phong()
     opacity_aov: bool = False
+    opacity_correction: bool = True
+    shadow_samples_per_voxel: float = 2.0
     compositing: str = "front_to_back"
     accumulation_bits: int = 0
     rounding: str = "nearest"
@@ -127,6 +136,8 @@ class RaycastOptions:
                 "raycast: alpha_encoding='sqrt' stores sqrt(alpha) in 'storage_bits' bits; "
                 "set storage_bits (6 to 16) with order='pre'"
             )
+        if not isinstance(self.opacity_correction, bool):
+            raise OptionError(f"raycast: 'opacity_correction' must be true or false (got {self.opacity_correction!r})")
         if not isinstance(self.opacity_aov, bool):
             raise OptionError(f"raycast: 'opacity_aov' must be true or false (got {self.opacity_aov!r})")
         if self.shading != "none" and self.tf is None:
@@ -143,6 +154,10 @@ class RaycastOptions:
             self,
             "samples_per_voxel",
             _number("samples_per_voxel", self.samples_per_voxel, F_MIN, F_MAX),
+        )
+        object.__setattr__(
+            self, "shadow_samples_per_voxel",
+            _number("shadow_samples_per_voxel", self.shadow_samples_per_voxel, F_MIN, F_MAX),
         )
         object.__setattr__(
             self, "termination", _number("termination", self.termination, 0.0, 1.0,

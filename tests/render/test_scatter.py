@@ -64,16 +64,19 @@ def _raycast(scene, f=8.0):
     return render_batches(scene, integ, batches=4, spp=32, seed0=0)
 
 
-def _floor(vp):
+def _floor(vp, scene):
     # Where volpath's rare scattering events never happened in a pixel, its
     # sample variance is 0 but its true variance is not: floor the standard
-    # error at one sample's worth at the brightest pixel's level.
-    return float(vp.mean(axis=0).max()) / (vp.shape[0] * 128)
+    # error at the most one sample can move the pixel's mean.
+    from rcq.analysis.compare import sample_bound
+
+    grid = find_grid(scene)
+    return sample_bound(scene, grid) / (vp.shape[0] * 128)
 
 
 def test_single_scattering_agrees_with_volpath_max_depth_2(volpath_single):
     scene, vp = volpath_single
-    verdict, _ = agreement(_raycast(scene), vp, alpha=0.001, floor=_floor(vp))
+    verdict, _ = agreement(_raycast(scene), vp, alpha=0.001, floor=_floor(vp, scene))
     print(verdict)
     assert verdict.passed, str(verdict)
     assert vp.mean() > 0.005  # there is scattered light to compare
@@ -83,7 +86,7 @@ def test_wrong_phase_function_is_detected(volpath_single, monkeypatch):
     # Deliberately wrong: isotropic instead of the scene's HG g = 0.3.
     scene, vp = volpath_single
     monkeypatch.setattr(scatter, "hg", lambda cos_theta, g: scatter.INV_4PI + 0.0 * cos_theta)
-    verdict, _ = agreement(_raycast(scene), vp, alpha=0.001, floor=_floor(vp))
+    verdict, _ = agreement(_raycast(scene), vp, alpha=0.001, floor=_floor(vp, scene))
     print(verdict)
     assert not verdict.passed, str(verdict)
 
@@ -91,6 +94,6 @@ def test_wrong_phase_function_is_detected(volpath_single, monkeypatch):
 def test_missing_shadow_is_detected(volpath_single, monkeypatch):
     scene, vp = volpath_single
     monkeypatch.setattr(scatter, "shadow_transmittance", lambda *a: mi.Float(1.0))
-    verdict, _ = agreement(_raycast(scene), vp, alpha=0.001, floor=_floor(vp))
+    verdict, _ = agreement(_raycast(scene), vp, alpha=0.001, floor=_floor(vp, scene))
     print(verdict)
     assert not verdict.passed, str(verdict)

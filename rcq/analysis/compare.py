@@ -1,0 +1,245 @@
+"""``rcq compare``: raycast against Mitsuba's volpath, statistically and in speed.
+
+1. **Agreement.** ``raycast`` at a high rate (f = 16) and ``volpath`` each
+   render independent batches; :func:`rcq.analysis.stats.agreement` tests
+   that they share their expectation (per-pixel Welch t with a Šidák
+   correction, sum of t², image mean). Writes ``t_image.png``.
+   ``volpath`` runs at ``max_depth = 2`` (exactly one scattering event in
+   Mitsuba 3.9.1: ``max_depth`` counts real scatterings and non-null surface
+   interactions; null-BSDF boundaries do not count), which is what the ray
+   caster models; for albedo 0 any depth gives the same image.
+2. **Speed against error.** ``raycast`` over a sweep of f and ``volpath`` over
+   a sweep of spp, each timed after a warm-up render (compilation reported
+   separately), each against a reference with the *same* pixel samples (the
+   same sampler, seed and spp give the same camera rays): ``raycast`` at
+   f = 64, whose own error against the exact float64 reference
+   (``rcq_exact``) is measured and reported for absorption-only scenes.
+   Metrics: RMSE, mean and max absolute error, PSNR, and NVIDIA's FLIP
+   (``flip-evaluator``, on the sRGB images). Writes ``compare.csv``,
+   ``compare.json`` and ``speed_vs_error.png``.
+3. **Multiple scattering.** For albedo > 0, the mean relative difference of
+   ``volpath`` at unlimited depth to ``max_depth = 2``: the light the single-
+   scattering model leaves out.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+
+import mitsuba as mi
+import numpy as np
+
+from .. import io
+from ..errors import OptionError
+from ..scene import load_scene, render
+from .batches import render_batches
+from .stats import agreement
+
+F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
+SPP_SWEEP = (4, 16, 64, 256, 1024)
+
+
+def _check_comparable(scene) -> None:
+    renderer = getattr(scene.integrator(), "renderer", None)
+    if renderer is not None and renderer.options.tf is not None:
+        raise OptionError(
+            "compare: the scene's raycast uses a transfer function (emission and TF opacity), which volpath "
+            "has no notion of. volpath can check physical mode only: set tf='none' (opacity from sigma_t, "
+            "single scattering from the medium's albedo); compare raycast settings among themselves with "
+            "'rcq sweep'"
+        )
+
+
+def sample_bound(scene, grid) -> float:
+    """An upper bound on one volpath sample's radiance (per channel).
+
+    With albedo 0 a sample is the environment's radiance or 0; with single
+    scattering of delta lights, at most albedo * max phase * sum of the lights'
+    irradiance (plus the environment). One sample moves a pixel's mean of N
+    samples by at most this over N: the floor of the agreement test.
+    """
+    from ..render.lights import scene_lights
+
+    bound = 0.0
+    env = scene.environment()
+    if env is not None:
+        params = mi.traverse(env)
+        vals = [np.array(params[k]).max() for k in params.keys() if k.endswith("value") or k.endswith("data")]
+        bound += float(max(vals)) if vals else 1.0
+    if grid.albedo:
+        g = abs(grid.phase_g or 0.0)
+        p_max = (1 + g) / (4 * math.pi * (1 - g) ** 2)
+        corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ grid.to_world.T
+        lo, hi = corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
+        E = 0.0
+        for light in scene_lights(scene):
+            if light.kind == "directional":
+                E += max(light.color)
+            else:  # intensity over the squared distance to the nearest point of the volume's box
+                pos = np.array(light.vector)
+                r = np.linalg.norm(pos - np.clip(pos, lo, hi))
+                E += max(light.color) / max(r * r, 1e-4)
+        bound += grid.albedo * p_max * E
+    return max(bound, 1e-6)
+
+
+def metrics(img: np.ndarray, ref: np.ndarray) -> dict:
+    d = img[..., :3].astype(np.float64) - ref[..., :3]
+    mse = float(np.mean(d * d))
+    peak = max(float(ref[..., :3].max()), 1e-12)
+    out = {
+        "rmse": math.sqrt(mse),
+        "mean_abs": float(np.abs(d).mean()),
+        "max_abs": float(np.abs(d).max()),
+        "psnr_db": float("inf") if mse == 0 else 10 * math.log10(peak * peak / mse),
+    }
+    try:
+        import flip_evaluator as flip
+
+        a = io.srgb8(ref).astype(np.float32) / 255.0
+        b = io.srgb8(img).astype(np.float32) / 255.0
+        out["flip"] = float(flip.evaluate(a, b, "LDR")[1])
+    except Exception:  # FLIP is a nicety; the numbers above stand without it
+        out["flip"] = None
+    return out
+
+
+def _timed(scene, integrator, spp, seed):
+    t0 = time.perf_counter()
+    render(scene, integrator=integrator, spp=spp, seed=seed)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    img = render(scene, integrator=integrator, spp=spp, seed=seed)
+    sec = time.perf_counter() - t0
+    return img, sec, max(first - sec, 0.0)
+
+
+def _raycast(f, termination=0.0):
+    return mi.load_dict({"type": "raycast", "samples_per_voxel": float(f), "termination": termination})
+
+
+def time_to_reach(points, target: float):
+    """Seconds to reach RMSE ``target``, log-log interpolated (extrapolated as
+    1/sqrt(spp) from the last point for Monte Carlo); (seconds, how)."""
+    pts = sorted(points)
+    for (s0, e0), (s1, e1) in zip(pts, pts[1:], strict=False):
+        if e0 >= target >= e1 and e0 > 0 and e1 > 0:
+            w = (math.log(target) - math.log(e0)) / (math.log(e1) - math.log(e0))
+            return math.exp(math.log(s0) + w * (math.log(s1) - math.log(s0))), "interpolated"
+    reached = [s for s, e in pts if e <= target]
+    if reached:
+        return min(reached), "measured"
+    s, e = pts[-1]
+    return s * (e / target) ** 2, "extrapolated (error ~ 1/sqrt(time))"
+
+
+def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = False, defines=None,
+                raycast_options=None, progress=print) -> dict:
+    """See the module docstring. ``raycast_options`` (dict) change the raycast
+    of the agreement check, e.g. ``{"opacity_correction": False,
+    "samples_per_voxel": 4.0}`` to show that the check catches a wrong one."""
+    from .plots import speed_vs_error_plot, t_image_plot
+
+    os.makedirs(out_dir, exist_ok=True)
+    defines = {"res": str(res), **(defines or {})}
+    scene = load_scene(scene_path, **defines)
+    _check_comparable(scene)
+    probe = mi.load_dict({"type": "raycast", "samples_per_voxel": 16.0, "termination": 0.0,
+                          **(raycast_options or {})})
+    grid = probe.renderer.grid(scene)
+    albedo = grid.albedo or 0.0
+    scattering = albedo > 0
+    max_depth = 2 if scattering else -1
+    volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth})
+    result: dict = {"scene": scene_path, "res": res, "albedo": albedo, "volpath_max_depth": max_depth}
+
+    # 1. agreement
+    B_vp, spp_vp = (6, 64) if quick else (8, 256)
+    vp = render_batches(scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000)
+    rc = render_batches(scene, probe, batches=4, spp=32, seed0=0)
+    floor = sample_bound(scene, grid) / (B_vp * spp_vp)
+    verdict, t_img = agreement(rc, vp, alpha=0.01, floor=floor)
+    t_image_plot(t_img, os.path.join(out_dir, "t_image.png"), str(verdict))
+    result["agreement"] = verdict.to_dict()
+    result["raycast_options"] = raycast_options or {}
+    opts_text = raycast_options or "f=16"
+    progress(f"agreement raycast ({opts_text}) vs volpath (max_depth={max_depth}, {B_vp}x{spp_vp} spp): "
+             f"{verdict}")
+
+    # 2. speed against error
+    spp_rc = 4
+    f_sweep = F_SWEEP[:4] if quick else F_SWEEP
+    spp_sweep = SPP_SWEEP[:3] if quick else SPP_SWEEP
+    refs = {}
+
+    def reference(spp):
+        if spp not in refs:
+            refs[spp] = render(scene, integrator=_raycast(64.0), spp=spp, seed=0)
+        return refs[spp]
+
+    rows = []
+    for f in f_sweep:
+        img, sec, comp = _timed(scene, _raycast(f), spp_rc, 0)
+        rows.append({"method": "raycast", "setting": f"f={f:g}", "seconds": sec, "compile_s": comp,
+                     **metrics(img, reference(spp_rc))})
+        progress(f"raycast f={f:g}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
+    for spp in spp_sweep:
+        img, sec, comp = _timed(scene, volpath, spp, 0)
+        rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
+                     **metrics(img, reference(spp))})
+        progress(f"volpath spp={spp}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
+    if not scattering:
+        exact = render(scene, integrator=mi.load_dict({"type": "rcq_exact"}), spp=spp_rc, seed=0)
+        result["reference_vs_exact"] = metrics(reference(spp_rc), exact)
+        rmse = result["reference_vs_exact"]["rmse"]
+        progress(f"reference (raycast f=64) against exact float64: RMSE {rmse:.3g}")
+    result["rows"] = rows
+    targets = {}
+    for target in (1e-2, 1e-3):
+        entry = {}
+        for method in ("raycast", "volpath"):
+            pts = [(r["seconds"], r["rmse"]) for r in rows if r["method"] == method]
+            entry[method] = time_to_reach(pts, target)
+        entry["ratio"] = entry["volpath"][0] / max(entry["raycast"][0], 1e-12)
+        targets[f"{target:g}"] = entry
+    result["time_to_rmse"] = targets
+    speed_vs_error_plot(rows, os.path.join(out_dir, "speed_vs_error.png"))
+
+    # 3. multiple scattering left out
+    if scattering:
+        full = render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1}),
+                      spp=spp_vp * (2 if quick else 4), seed=77)
+        single = vp.mean(axis=0)
+        result["multiple_scattering"] = {
+            "mean_full": float(full.mean()), "mean_single": float(single.mean()),
+            "relative_missing": float((full.mean() - single.mean()) / max(full.mean(), 1e-12)),
+        }
+        progress(f"multiple scattering left out: {100 * result['multiple_scattering']['relative_missing']:.1f} % "
+                 "of the light (volpath unlimited depth vs max_depth=2)")
+
+    with io.atomic_path(os.path.join(out_dir, "compare.json"), ".json") as tmp, open(tmp, "w") as fh:
+        json.dump(result, fh, indent=2)
+    cols = ["method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip"]
+    with io.atomic_path(os.path.join(out_dir, "compare.csv"), ".csv") as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for r in rows:
+            w.writerow([r[c] for c in cols])
+    return result
+
+
+def format_table(result: dict) -> str:
+    lines = [f"{'method':8s} {'setting':9s} {'seconds':>8s} {'compile':>8s} {'RMSE':>9s} {'max':>9s} "
+             f"{'PSNR':>7s} {'FLIP':>7s}"]
+    for r in result["rows"]:
+        flip = "-" if r["flip"] is None else f"{r['flip']:.4f}"
+        lines.append(f"{r['method']:8s} {r['setting']:9s} {r['seconds']:8.3f} {r['compile_s']:8.3f} "
+                     f"{r['rmse']:9.2e} {r['max_abs']:9.2e} {r['psnr_db']:7.1f} {flip:>7s}")
+    for target, e in result["time_to_rmse"].items():
+        lines.append(f"time to RMSE {target}: raycast {e['raycast'][0]:.3g} s ({e['raycast'][1]}), "
+                     f"volpath {e['volpath'][0]:.3g} s ({e['volpath'][1]}): ratio {e['ratio']:.3g}")
+    return "\n".join(lines)

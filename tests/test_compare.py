@@ -1,0 +1,77 @@
+"""rcq compare, and the exact reference it rests on."""
+
+import json
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq import cli
+from rcq.analysis.compare import time_to_reach
+from rcq.analysis.reference import optical_depth_brute, optical_depth_exact
+from rcq.render.volume import find_grid
+from tests.conftest import grid_scene, scene_path
+
+
+def test_exact_optical_depth_against_brute_force(rng):
+    shape = tuple(int(s) for s in rng.integers(1, 7, 3))
+    data = rng.uniform(0, 2, shape).astype(np.float32)
+    T4 = mi.ScalarTransform4f().rotate(rng.normal(size=3).tolist(), float(rng.uniform(0, 90))) \
+        .scale(rng.uniform(0.5, 1.5, 3).tolist())
+    grid = find_grid(mi.load_dict(grid_scene(data, to_world=T4, scale=1.3)))
+    o = rng.normal(size=(300, 3))
+    o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = rng.uniform(-0.6, 0.6, (300, 3)) - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    exact = optical_depth_exact(grid, o, d)
+    brute = optical_depth_brute(grid, o, d, steps=20000)
+    # Midpoint rule with 20000 steps over <= 4 units: error <= L dt^2 max|tau''| / 24
+    # ~ 4 (2e-4)^2 * (2 * 1.3 * N^2 ~ 100) / 24 ~ 7e-7; the kinks at the
+    # voxel-centre planes add O(dt^2) each.
+    assert np.abs(exact - brute).max() < 1e-5
+    assert exact.max() > 0.1  # the rays do cross the volume
+
+
+def test_time_to_reach():
+    pts = [(1.0, 0.1), (4.0, 0.05), (16.0, 0.025)]
+    s, how = time_to_reach(pts, 0.05)
+    assert how == "interpolated" and abs(s - 4.0) < 1e-9
+    s, how = time_to_reach(pts, 0.0125)  # error ~ 1/sqrt(t): 4x the time per halving
+    assert how.startswith("extrapolated") and abs(s - 64.0) < 1e-9
+
+
+def test_compare_passes_and_catches_a_wrong_raycaster(tmp_path, capsys):
+    out = tmp_path / "ok"
+    assert cli.main(["compare", scene_path("absorb.xml"), "-o", str(out), "--quick", "--res", "24"]) == 0
+    text = capsys.readouterr().out
+    assert "PASS" in text and "time to RMSE 0.001" in text
+    res = json.load(open(out / "compare.json"))
+    assert res["agreement"]["passed"]
+    assert res["reference_vs_exact"]["rmse"] < 1e-6
+    for name in ("t_image.png", "speed_vs_error.png", "compare.csv"):
+        assert (out / name).stat().st_size > 100
+    # Deliberately wrong: no opacity correction at f = 4 (every sample gets a
+    # whole voxel's opacity: four times the optical depth).
+    bad = tmp_path / "bad"
+    rc = cli.main(["compare", scene_path("absorb.xml"), "-o", str(bad), "--quick", "--res", "24",
+                   "--raycast", "opacity_correction=false", "--raycast", "samples_per_voxel=4"])
+    assert rc == 1 and "FAIL" in capsys.readouterr().out
+    assert json.load(open(bad / "compare.json"))["agreement"]["p_mean"] < 1e-6
+
+
+def test_compare_refuses_what_volpath_cannot_render(tmp_path, capsys):
+    assert cli.main(["compare", scene_path("demo.xml"), "-o", str(tmp_path), "--quick"]) == 2
+    err = capsys.readouterr().err
+    assert "volpath has no notion of" in err and "tf='none'" in err
+
+
+@pytest.mark.parametrize("phase", [{"type": "rayleigh"}])
+def test_unsupported_phase_function_is_refused(phase):
+    from rcq.errors import SceneError
+    from rcq.scene import render
+
+    d = grid_scene(np.ones((4, 4, 4)), albedo=0.5)
+    d["cube"]["interior"]["phase"] = phase
+    d["sun"] = {"type": "directional", "direction": [0, 0, -1]}
+    with pytest.raises(SceneError, match="'isotropic' and 'hg' phase functions, not RayleighPhaseFunction"):
+        render(mi.load_dict(d))
