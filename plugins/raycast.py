@@ -28,7 +28,10 @@ the environment emitter is seen through the volume.
    - |string|
    - Classification order: ``post`` resamples the data, then classifies;
      ``pre`` classifies every voxel (RGBA grid, 16 bytes per voxel, rebuilt
-     when the TF changes), then resamples colour and opacity (Default: ``post``)
+     when the TF changes), then resamples colour and opacity; ``preintegrated``
+     looks each segment up in a table of the TF integrated between its front
+     and back values (Engel et al. 2001), self-attenuation included
+     (Default: ``post``)
  * - interpolation
    - |string|
    - With ``order="pre"``: ``trilinear`` (colour and opacity interpolated) or
@@ -86,6 +89,14 @@ the environment emitter is seen through the volume.
    - |string|
    - ``linear`` or ``sqrt`` (store sqrt(alpha) in ``storage_bits`` bits,
      use its square) (Default: ``linear``)
+ * - preintegration_table
+   - |int|
+   - N of the N x N pre-integration table, 16 to 4096, or 0: about 12
+     entries across the TF's narrowest feature, 256 to 4096 (Default: 0)
+ * - jitter
+   - |bool|
+   - Shift each pixel sample's samples by a random fraction of the step (from
+     the sampler): wood-grain banding becomes noise (Default: false)
  * - shadow_samples_per_voxel
    - |float|
    - Rate of the shadow march that single scattering (physical mode, albedo
@@ -121,7 +132,7 @@ KNOWN = {
     "tf", "tf_points", "tf_lo", "tf_hi", "tf_color", "tf_alpha", "tf_outside_color", "tf_iso", "tf_radius",
     "shading", "ambient", "diffuse", "specular", "shininess",
     "compositing", "accumulation_bits", "rounding", "storage_bits", "alpha_encoding",
-    "opacity_aov", "opacity_correction", "shadow_samples_per_voxel",
+    "opacity_aov", "opacity_correction", "shadow_samples_per_voxel", "preintegration_table", "jitter",
 }
 
 
@@ -204,6 +215,8 @@ def options_from_props(props) -> RaycastOptions:
         opacity_aov=props.get("opacity_aov", False),
         opacity_correction=props.get("opacity_correction", True),
         shadow_samples_per_voxel=props.get("shadow_samples_per_voxel", 2.0),
+        preintegration_table=props.get("preintegration_table", 0),
+        jitter=props.get("jitter", False),
         compositing=props.get("compositing", "front_to_back"),
         accumulation_bits=props.get("accumulation_bits", 0),
         rounding=props.get("rounding", "nearest"),
@@ -242,7 +255,7 @@ def integrator_class():
                 self.renderer.set_options(**changes)
 
             def sample(self, scene, sampler, ray, medium=None, active=True):
-                L, aovs = self.renderer.sample(scene, ray, active)
+                L, aovs = self.renderer.sample(scene, ray, active, sampler)
                 return L, mi.Bool(active), aovs
 
             def aov_names(self):

@@ -19,7 +19,7 @@ def _load(props):
 @pytest.mark.parametrize(
     "props, words",
     [
-        ({"order": "prr"}, "'order' must be one of 'post', 'pre' (got 'prr')"),
+        ({"order": "prr"}, "'order' must be one of 'post', 'pre', 'preintegrated' (got 'prr')"),
         ({"interpolation": "goss"}, "interpolation='goss' needs order='pre'"),
         ({"order": "pre"}, "order='pre' classifies voxels with a transfer function"),
         ({"interpolation": "cubic"}, "'interpolation' must be one of 'trilinear', 'goss'"),

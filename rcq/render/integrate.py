@@ -93,7 +93,7 @@ class VolumeRenderer:
                 "emitter in the scene (the environment does not light the shading model)"
             )
 
-    def sample(self, scene, ray, active=True):
+    def sample(self, scene, ray, active=True, sampler=None):
         grid = self.grid(scene)
         lights, view = (), (0.0, 0.0, 1.0)
         scatter = self.scattering(scene)
@@ -116,8 +116,11 @@ class VolumeRenderer:
             L_env = env.eval(si, active)
         back_to_front = self.options.compositing == "back_to_front"
         bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
+        jitter = None
+        if self.options.jitter and sampler is not None:
+            jitter = 1.0 - sampler.next_1d(active)  # in (0, 1]
         C, T, steps = march(grid, self.options, ray.o, ray.d, ray.maxt, active, lights, view, background=bg,
-                            scatter=scatter)
+                            scatter=scatter, jitter=jitter)
         if self.count_samples:
             self.last_steps = steps
             dr.schedule(steps)

@@ -26,6 +26,7 @@ from ..optics import compositors
 from ..optics.opacity import neg_log1m
 from .classify import make_classifier
 from .options import RaycastOptions
+from .preintegrate import table_for
 from .scatter import make_source
 from .volume import Grid
 
@@ -63,7 +64,7 @@ def _local_ray(grid: Grid, o, d):
 
 @dr.syntax
 def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=(0.0, 0.0, 1.0),
-          background=None, scatter=None):
+          background=None, scatter=None, jitter=None):
     """Composite along rays ``o + t d``; returns ``(C or None, T or None, steps)``.
 
     Front to back, ``C`` is the composited emission (None in physical mode)
@@ -76,9 +77,12 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     ``opts.shading`` asks for it; ``view`` is the direction towards the
     camera used when shading voxels for ``order="pre"``.
 
-    ``C`` (``mi.Color3f``) is the emission composited front to back (None in
-    physical mode); ``T`` is the transmittance through the volume; ``steps``
-    (``mi.Float``) the number of samples each ray took.
+    ``steps`` (``mi.Float``) is the number of samples each ray took.
+
+    ``jitter`` (``mi.Float`` in (0, 1], per ray) shortens the first segment
+    to ``jitter * dt``, shifting every later sample by the same amount: the
+    fixed sample pattern that draws wood-grain rings becomes noise that
+    several samples per pixel average out. None: the first segment is whole.
     """
     a, b, hit, t_near, t_far = _local_ray(grid, o, d)
     t0 = dr.maximum(t_near, 0.0)
@@ -91,31 +95,51 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     corrected = opts.opacity_correction
     inv_h = dr.opaque(mi.Float, 1.0 / h)
     sigma_scale = dr.opaque(mi.Float, grid.scale)
-    n = dr.select(active, dr.ceil((t1 - t0) / dt), 0.0)
+    offset = mi.Float(0.0) if jitter is None else (1.0 - mi.Float(jitter)) * dt
+    n = dr.select(active, dr.ceil((t1 - t0 + offset) / dt), 0.0)
+    preintegrated = opts.order == "preintegrated"
 
     tex = grid.texture
     # Only plain callables and Dr.Jit values may be read inside the loop:
     # dataclasses there would become (checked) loop state.
-    classify = make_classifier(grid, opts, lights, view, V=-mi.Vector3f(d))
+    classify = None if preintegrated else make_classifier(grid, opts, lights, view, V=-mi.Vector3f(d))
+    lookup = None
+    if preintegrated:
+        lookup = table_for(grid, opts.tf, opts.samples_per_voxel, opts.preintegration_table, grid.classified).lookup
     source = None
     if classify is None and scatter is not None:
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
         source = make_source(grid, lights, scatter[0], scatter[1], dr.opaque(mi.Float, h / f_shadow), d)
-    with_color = classify is not None or source is not None
+    with_color = classify is not None or source is not None or lookup is not None
     comp = compositors.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination,
                             with_color)
     reverse = comp.reverse
     acc = comp.init(dr.width(t0), background)
     stop = comp.alive(acc) is not None
 
+    # Pre-integration reads the data at segment ends; the end shared with the
+    # previous segment is carried (the front end front to back, the back end
+    # back to front).
+    v_carried = tex.eval(a + b * (t1 if reverse else t0))[0] if preintegrated else mi.Float(0.0)
+
     i = mi.Float(0.0)
     while active:
         j = n - 1.0 - i if reverse else i  # segment index: back to front walks them in reverse
-        s = dr.fma(j, dt, t0)
-        e = dr.select(j + 1.0 >= n, t1, dr.minimum(dr.fma(j + 1.0, dt, t0), t1))
+        s = dr.maximum(dr.fma(j, dt, t0) - offset, t0)
+        e = dr.select(j + 1.0 >= n, t1, dr.minimum(dr.fma(j + 1.0, dt, t0) - offset, t1))
         length = e - s
         p = a + b * (0.5 * (s + e))
-        if classify is not None:
+        if lookup is not None:
+            v_new = tex.eval(a + b * (s if reverse else e))[0]
+            v_front = v_new if reverse else v_carried
+            v_back = v_carried if reverse else v_new
+            v_carried = v_new
+            color, alpha = lookup(v_front, v_back)
+            # A segment shorter than the step (first with jitter, last) takes
+            # the entry of its end values with its optical depth scaled by
+            # its length: exact for a constant value.
+            tau = neg_log1m(alpha) * (length / dt)
+        elif classify is not None:
             color, alpha = classify(p, dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))
             tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
         else:

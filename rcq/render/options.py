@@ -14,7 +14,7 @@ from ..errors import OptionError
 from ..optics.shade import Phong
 from ..optics.transfer import TransferFunction
 
-ORDERS = ("post", "pre")
+ORDERS = ("post", "pre", "preintegrated")
 INTERPOLATIONS = ("trilinear", "goss")
 SHADINGS = ("none", "phong")
 COMPOSITINGS = ("front_to_back", "back_to_front")
@@ -55,6 +55,16 @@ def _bits(name: str, value, lo: int, hi: int) -> int:
     return int(x)
 
 
+def _integer(name: str, value, lo: int, hi: int) -> int:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise OptionError(f"raycast: '{name}' must be an integer (got {value!r})") from None
+    if x != int(x) or not lo <= x <= hi:
+        raise OptionError(f"raycast: '{name}' must be an integer from {lo} to {hi} (got {value!r})")
+    return int(x)
+
+
 @dataclass(frozen=True)
 class RaycastOptions:
     """Options of one ray-casting configuration (see the plugin docstring).
@@ -76,6 +86,12 @@ class RaycastOptions:
         phong: the Blinn-Phong coefficients.
         opacity_aov: also output the volume's opacity 1 - T per pixel (an
             extra image channel after R, G, B).
+        preintegration_table: N, the resolution of the N x N pre-integration
+            table (``order="preintegrated"``), 16 to 4096, or 0 (auto: a
+            power of two with 12 entries across the TF's narrowest feature,
+            256 to 4096; see :func:`rcq.render.preintegrate.auto_resolution`).
+        jitter: offset each pixel sample's first sample by a random fraction
+            of the step (from the scene's sampler).
         shadow_samples_per_voxel: rate of the shadow march of single
             scattering (capped at f): transmittance towards a light is smooth,
             and the march costs this many samples per voxel for every camera
@@ -106,6 +122,8 @@ class RaycastOptions:
     opacity_aov: bool = False
     opacity_correction: bool = True
     shadow_samples_per_voxel: float = 2.0
+    preintegration_table: int = 0
+    jitter: bool = False
     compositing: str = "front_to_back"
     accumulation_bits: int = 0
     rounding: str = "nearest"
@@ -145,6 +163,19 @@ class RaycastOptions:
                 f"raycast: shading={self.shading!r} shades the colours of a transfer function; "
                 "physical mode (tf='none') has none"
             )
+        if self.order == "preintegrated":
+            if self.tf is None:
+                raise OptionError("raycast: order='preintegrated' integrates a transfer function; set 'tf'")
+            if getattr(self.tf, "needs_gradient", False) or self.shading != "none":
+                raise OptionError(
+                    "raycast: order='preintegrated' tabulates a 1D TF of the value only: it takes neither "
+                    "a 2D TF (levoy) nor shading"
+                )
+        object.__setattr__(self, "preintegration_table",
+                           0 if self.preintegration_table == 0 else
+                           _integer("preintegration_table", self.preintegration_table, 16, 4096))
+        if not isinstance(self.jitter, bool):
+            raise OptionError(f"raycast: 'jitter' must be true or false (got {self.jitter!r})")
         if self.order == "pre" and self.tf is None:
             raise OptionError(
                 "raycast: order='pre' classifies voxels with a transfer function; set 'tf' "

@@ -1,0 +1,114 @@
+"""Pre-integrated classification and jittered sampling."""
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.errors import OptionError
+from rcq.optics.transfer import LinearTF, WindowTF
+from rcq.render.options import RaycastOptions
+from rcq.render.preintegrate import PreintegrationTable, build_table, segment_ref
+from rcq.scene import load_scene, render
+from tests.conftest import scene_path
+
+M = 64  # the construction's sub-segments
+
+
+def _entries(table_tensor, n, lo, hi, rng, count):
+    arr = np.array(table_tensor)
+    i = rng.integers(0, n, count)
+    j = rng.integers(0, n, count)
+    j[: count // 4] = i[: count // 4]  # equal front and back values: the 0/0 case
+    step = (hi - lo) / (n - 1)
+    return arr[i, j], lo + i * step, lo + j * step
+
+
+@pytest.mark.parametrize("kind", ["linear", "window"])
+@pytest.mark.parametrize("f", [0.5, 1.0, 4.0])
+def test_table_matches_float64_integration(rng, kind, f):
+    if kind == "linear":
+        tf = LinearTF(np.c_[np.linspace(0, 10, 6), rng.uniform(0, 1, (6, 3)), rng.uniform(0, 0.9, 6)])
+    else:
+        tf = WindowTF(4.0, 4.8, color=(1, 0.5, 0.25), alpha=0.7, outside_color=(0.2, 0.2, 0.2))
+    n, lo, hi = 65, 0.0, 10.0
+    errs = {}
+    for m in (64, 256):
+        got, s_f, s_b = _entries(build_table(tf, lo, hi, n, 1.0 / f, m), n, lo, hi,
+                                 np.random.default_rng(7), 200)
+        err = 0.0
+        for k in range(len(s_f)):
+            C, alpha = segment_ref(tf, float(s_f[k]), float(s_b[k]), 1.0 / f, points=100_000)
+            err = max(err, abs(got[k, 3] - alpha), float(np.abs(got[k, :3] - C).max()))
+        errs[m] = err
+    print(kind, f, errs)
+    if kind == "linear":
+        # Midpoint rule on piecewise-smooth integrands: second order. Four
+        # times the sub-segments cut the error at least eightfold, to 2e-5.
+        assert errs[64] < 5e-4
+        assert errs[256] < max(errs[64] / 8, 2e-5)
+    else:
+        # A jump of the window TF: first order, at most the jump in kappa
+        # (kappa c) times one sub-segment (module docstring), plus the
+        # twin's own first-order error at 1e5 points.
+        jump = -np.log1p(-0.7) / f
+        for m, err in errs.items():
+            assert err < 2 * jump / m + 2 * jump / 100_000, (m, err)
+        assert errs[256] < errs[64] / 2.5
+
+
+def test_equal_values_are_the_corrected_point_sample():
+    # s_f = s_b = v: a homogeneous segment: alpha' = 1 - (1 - a)^(1/f), C = c alpha'.
+    tf = LinearTF([[0, 0.2, 0.4, 0.6, 0.5], [1, 0.2, 0.4, 0.6, 0.5]])
+    table = PreintegrationTable(tf, 0.0, 1.0, 17, 0.5)
+    c, a = table.lookup(mi.Float(0.5), mi.Float(0.5))
+    expected = 1 - 0.5**0.5
+    assert abs(a[0] - expected) < 1e-6
+    np.testing.assert_allclose(np.array(c).ravel(), [0.2, 0.4, 0.6], rtol=1e-5)
+
+
+def _rmse(a, b):
+    return float(np.sqrt(np.mean((a - b) ** 2)))
+
+
+@pytest.mark.parametrize("scene, kw", [("iso.xml", {}), ("layers.xml", {})])
+def test_preintegrated_at_f1_beats_post_at_f8(scene, kw):
+    ref = render(load_scene(scene_path(scene), f="64", res="64", **kw))
+    post8 = render(load_scene(scene_path(scene), f="8", res="64", **kw))
+    pre1 = render(load_scene(scene_path(scene), f="1", res="64", order="preintegrated", **kw))
+    print(scene, "post f=8", _rmse(post8, ref), "preintegrated f=1", _rmse(pre1, ref))
+    assert _rmse(pre1, ref) < _rmse(post8, ref)
+
+
+def _neighbour_correlation(err):
+    e = err.mean(axis=-1)
+    e = e - e.mean()
+    num = (e[:, 1:] * e[:, :-1]).mean() + (e[1:, :] * e[:-1, :]).mean()
+    return float(num / (2 * (e * e).mean() + 1e-30))
+
+
+def test_jitter_turns_banding_into_noise():
+    # Wood-grain banding is structured error: on a smooth volume sampled at
+    # f = 1, neighbouring pixels err alike (error correlation near 1). Jitter
+    # makes the error of one sample per pixel independent between pixels
+    # (correlation near 0), and several samples per pixel average it out.
+    def img(jitter, spp, f=1.0):
+        s = load_scene(scene_path("absorb.xml"), res="64", spp=str(spp))
+        s.integrator().set_options(jitter=jitter, samples_per_voxel=f, termination=0.0)
+        return render(s, seed=1)
+
+    ref = img(False, 1, 32.0)
+    c_plain = _neighbour_correlation(img(False, 1) - ref)
+    c_jit = _neighbour_correlation(img(True, 1) - ref)
+    print("neighbour correlation of the error: plain", c_plain, "jitter", c_jit)
+    assert c_plain > 0.5 and c_jit < 0.2
+    ref16 = img(False, 16, 32.0)
+    assert _rmse(img(True, 16), ref16) < _rmse(img(False, 16), ref16)
+
+
+def test_preintegration_option_errors():
+    with pytest.raises(OptionError, match="needs|integrates a transfer function"):
+        RaycastOptions(order="preintegrated")
+    with pytest.raises(OptionError, match="neither"):
+        RaycastOptions(order="preintegrated", tf=WindowTF(0, 1), shading="phong")
+    with pytest.raises(OptionError, match="'preintegration_table' must be an integer from 16 to 4096"):
+        RaycastOptions(order="preintegrated", tf=WindowTF(0, 1), preintegration_table=8)
