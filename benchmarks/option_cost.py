@@ -24,6 +24,8 @@ VARIANTS = {
     "float back-to-front": {"compositing": "back_to_front"},
     "fixed 16-bit back-to-front": {"compositing": "back_to_front", "accumulation_bits": 16},
     "phong shading": {"shading": "phong"},
+    "pre / Goss": {"order": "pre", "interpolation": "goss"},
+    "preintegrated (auto table)": {"order": "preintegrated"},
 }
 
 
