@@ -70,7 +70,7 @@ def cmd_sweep(args) -> int:
     rcq.set_variant(args.variant)
     params = [parse_param(p) for p in args.param or []]
     result = run_sweep(args.scene, params, args.output, defines=_defines(args.define), spp=args.spp,
-                       progress=lambda line: print(line, flush=True))
+                       reference=_defines(args.reference) or None, progress=lambda line: print(line, flush=True))
     print(f"{len(result.records)} renders -> {args.output}/results.json, results.csv, contact_sheet.png")
     return 0
 
@@ -161,6 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a raycast option or a scene <default> and its values; the first --param "
                         "is the one whose consecutive values are differenced")
     w.add_argument("-o", "--output", required=True, help="output folder")
+    w.add_argument("--reference", action="append", metavar="NAME=VALUE",
+                   help="settings of a reference render (e.g. samples_per_voxel=64): every render's error against it")
     w.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="fixed scene defaults")
     w.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
     w.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")

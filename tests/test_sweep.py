@@ -49,3 +49,13 @@ def test_sweep_rejects_bad_params(tmp_path, capsys):
     assert cli.main(["sweep", scene_path("iso.xml"), "--param", "samples_per_voxel=100",
                      "-D", "res=8", "-o", str(tmp_path)]) == 2
     assert "'samples_per_voxel' must lie in [0.5, 64]" in capsys.readouterr().err
+
+
+def test_sweep_errors_against_a_reference(tmp_path, capsys):
+    out = tmp_path / "ref"
+    argv = ["sweep", scene_path("iso.xml"), "--param", "order=post,preintegrated", "--param", "samples_per_voxel=1",
+            "--reference", "samples_per_voxel=32", "--reference", "order=post", "-D", "res=24", "-o", str(out)]
+    assert cli.main(argv) == 0
+    rec = {r["config"]["order"]: r for r in json.load(open(out / "results.json"))["records"]}
+    assert (out / "reference.exr").is_file()
+    assert rec["preintegrated"]["rmse_vs_reference"] < rec["post"]["rmse_vs_reference"]

@@ -10,6 +10,8 @@ renders every combination and writes, into the output folder:
 * ``results.json`` and ``results.csv``: per combination the render time
   (first render, with compilation, and a second, warm one), and the maximum
   and mean absolute difference to the previous value of the first parameter;
+* with ``--reference name=value ...``: ``reference.exr`` and every record's
+  RMSE and maximum error against it;
 * ``contact_sheet.png``: all images, one row per combination of the other
   parameters, one column per value of the first, differences beneath.
 
@@ -94,8 +96,14 @@ def _render_config(scene_path: str, defines: dict, config: dict, spp, seed: int)
 
 
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
-              spp=None, seed: int = 0, progress=print) -> SweepResult:
-    """Render every combination of ``params``; see the module docstring."""
+              spp=None, seed: int = 0, reference=None, progress=print) -> SweepResult:
+    """Render every combination of ``params``; see the module docstring.
+
+    ``reference`` (dict of option or default -> value, e.g.
+    ``{"samples_per_voxel": "64", "order": "post"}``) renders one reference
+    image; every record then also gets ``rmse_vs_reference`` and
+    ``max_abs_vs_reference``.
+    """
     if not params:
         raise OptionError("sweep: give at least one --param name=v1,v2,...")
     os.makedirs(out_dir, exist_ok=True)
@@ -104,6 +112,11 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     combos = list(itertools.product(*(v for _, v in params)))
     result = SweepResult(params)
     images = {}
+    ref_img = None
+    if reference:
+        ref_img, _, _ = _render_config(scene_path, defines, dict(reference), spp, seed)
+        io.write_exr(os.path.join(out_dir, "reference.exr"), ref_img)
+        io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
     t_start = time.perf_counter()
     for n, values in enumerate(combos, 1):
         config = dict(zip(names, values, strict=True))
@@ -123,6 +136,11 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 json.dump(record, fh, indent=2)
             state = f"{warm:.3f} s (first {first:.3f} s)"
         images[values] = img
+        if ref_img is not None:
+            d = np.abs(img[..., :3].astype(np.float64) - ref_img[..., :3])
+            record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
+            record["max_abs_vs_reference"] = float(d.max())
+            state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
         elapsed = time.perf_counter() - t_start
         progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
         result.records.append(record)
@@ -160,7 +178,8 @@ def _write_tables(result: SweepResult, out_dir: str) -> None:
     with io.atomic_path(os.path.join(out_dir, "results.json"), ".json") as tmp, open(tmp, "w") as fh:
         json.dump(result.to_json(), fh, indent=2)
     names = [n for n, _ in result.params]
-    cols = names + ["seconds", "first_s", "max_abs_diff", "mean_abs_diff", "pixels_over_1_255", "diff_to"]
+    cols = names + ["seconds", "first_s", "max_abs_diff", "mean_abs_diff", "pixels_over_1_255", "diff_to",
+                    "rmse_vs_reference", "max_abs_vs_reference"]
     with io.atomic_path(os.path.join(out_dir, "results.csv"), ".csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
