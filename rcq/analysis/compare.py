@@ -12,8 +12,10 @@
    a sweep of spp, each timed after a warm-up render (compilation reported
    separately), each against a reference with the *same* pixel samples (the
    same sampler, seed and spp give the same camera rays): ``raycast`` at
-   f = 64, whose own error against the exact float64 reference
-   (``rcq_exact``) is measured and reported for absorption-only scenes.
+   f = 64 for the raycast rows and f = 16 for the volpath rows (both far
+   below volpath's error), whose own error against the exact float64
+   reference (``rcq_exact``) is measured and reported for absorption-only
+   scenes.
    Metrics: RMSE, mean and max absolute error, PSNR, and NVIDIA's FLIP
    (``flip-evaluator``, on the sRGB images). Writes ``compare.csv``,
    ``compare.json`` and ``speed_vs_error.png``.
@@ -176,10 +178,13 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     spp_sweep = SPP_SWEEP[:3] if quick else SPP_SWEEP
     refs = {}
 
-    def reference(spp):
-        if spp not in refs:
-            refs[spp] = render(scene, integrator=_raycast(64.0), spp=spp, seed=0)
-        return refs[spp]
+    def reference(spp, f=64.0):
+        # raycast's own error at f = 16 is already below 1e-7 RMSE (and at 64
+        # below 1e-7 of exact): f = 16 serves the volpath rows, whose error
+        # is 1e-3 and more, at a quarter of the cost.
+        if (spp, f) not in refs:
+            refs[(spp, f)] = render(scene, integrator=_raycast(f), spp=spp, seed=0)
+        return refs[(spp, f)]
 
     rows = []
     for f in f_sweep:
@@ -190,7 +195,7 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     for spp in spp_sweep:
         img, sec, comp = _timed(scene, volpath, spp, 0)
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
-                     **metrics(img, reference(spp))})
+                     **metrics(img, reference(spp, 16.0))})
         progress(f"volpath spp={spp}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
     if not scattering:
         exact = render(scene, integrator=mi.load_dict({"type": "rcq_exact"}), spp=spp_rc, seed=0)
