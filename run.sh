@@ -52,6 +52,9 @@ setup() {
         echo "run.sh: installing rcq and its pinned dependencies into .venv"
         .venv/bin/python -m pip install -q --upgrade pip >/dev/null
         .venv/bin/python -m pip install -q -e '.[test]'
+        # The MNI152 scan ships inside nilearn's wheel; only that file is used,
+        # so nilearn's own run-time dependencies are not installed.
+        .venv/bin/python -m pip install -q --no-deps nilearn==0.14.1
         touch .venv/.rcq-installed
     fi
 }

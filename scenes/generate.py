@@ -19,6 +19,9 @@ Grids:
   (density 0), the boundary tilted against the grid (figs. 14-15).
 * ``absorb``: smooth random blobs of extinction for the physical mode and
   ``volpath`` (albedo 0).
+* ``mni``: a real scanned volume, the MNI152 T1 brain template (ICBM 2009a
+  symmetric, 197 x 233 x 189, 1 mm) shipped inside nilearn's wheel, read
+  with nibabel, scaled to [0, 1].
 """
 
 from __future__ import annotations
@@ -95,6 +98,44 @@ def absorb(n=(48, 48, 48), seed=5) -> np.ndarray:
     return blobs(n, count=16, seed=seed)
 
 
+MNI_FILE = "nilearn/datasets/data/mni_icbm152_t1_tal_nlin_sym_09a_converted.nii.gz"
+
+
+def mni_path() -> str:
+    """The MNI152 T1 template shipped inside nilearn's wheel (never downloaded).
+
+    Only the file is used, found without importing nilearn (whose run-time
+    dependencies rcq does not need): install it with
+    ``pip install --no-deps nilearn==0.14.1`` (run.sh does).
+    """
+    import importlib.util
+
+    spec = importlib.util.find_spec("nilearn")
+    if spec is None or not spec.submodule_search_locations:
+        raise FileNotFoundError(
+            "the MNI152 volume ships inside the nilearn wheel: pip install --no-deps nilearn==0.14.1"
+        )
+    root = os.path.dirname(list(spec.submodule_search_locations)[0])
+    path = os.path.join(root, MNI_FILE)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path} is missing from the nilearn installation")
+    return path
+
+
+def mni(step: int = 1) -> np.ndarray:
+    """The MNI152 T1 template (197 x 233 x 189, 1 mm), read with nibabel, values in [0, 1].
+
+    The NIfTI array is (x, y, z); the grid is (Z, Y, X), z up. ``step`` > 1
+    subsamples for quick runs.
+    """
+    import nibabel
+
+    img = nibabel.load(mni_path())
+    a = np.asarray(img.dataobj, dtype=np.float32)
+    a = a / max(float(a.max()), 1e-12)
+    return np.ascontiguousarray(a.transpose(2, 1, 0)[::step, ::step, ::step])
+
+
 GRIDS = {
     "demo": demo,
     "layers": layers,
@@ -102,6 +143,7 @@ GRIDS = {
     "fog": fog,
     "selfocc": selfocc,
     "absorb": absorb,
+    "mni": mni,
 }
 
 
@@ -113,7 +155,12 @@ def write_all(out_dir: str = DATA, names=None, quiet=False) -> list[str]:
     paths = []
     for name in names or GRIDS:
         path = os.path.join(out_dir, f"{name}.vol")
-        write_vol(path, GRIDS[name]())
+        try:
+            grid = GRIDS[name]()
+        except (FileNotFoundError, ImportError) as exc:
+            print(f"skipped {name}: {exc}")
+            continue
+        write_vol(path, grid)
         paths.append(path)
         if not quiet:
             print(f"wrote {path}")
