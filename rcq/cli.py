@@ -1,4 +1,4 @@
-"""The ``rcq`` command line: ``rcq render|sweep|compare|precision|bits|scenes ...``.
+"""The ``rcq`` command line: ``rcq render|sweep|compare|precision|bits|study|scenes ...``.
 
 Exit status: 0 on success, 2 on an error, 1 when ``compare`` finds
 raycast and volpath disagree.
@@ -100,6 +100,23 @@ def cmd_compare(args) -> int:
     return 0 if verdict["passed"] else 1
 
 
+def cmd_study(args) -> int:
+    import rcq
+    from rcq.analysis.study import run_study
+
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    sys.path.insert(0, here)
+    from scenes import generate
+
+    rcq.set_variant(args.variant)
+    generate.ensure()
+    res = run_study(args.output, quick=args.quick, progress=lambda line: print(line, flush=True))
+    bad = [c for c in res["claims"] if c["agree"] == "no"]
+    print(f"{len(res['claims'])} claims, {len(bad)} not reproduced; {res['seconds']:.0f} s -> "
+          f"{args.output}/index.html, results.json")
+    return 0
+
+
 def cmd_precision(args) -> int:
     import json
 
@@ -167,6 +184,12 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
     w.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
     w.set_defaults(func=cmd_sweep)
+
+    st = sub.add_parser("study", help="the report's experiments as one illustrated report (index.html)")
+    st.add_argument("-o", "--output", required=True, help="output folder")
+    st.add_argument("--quick", action="store_true", help="small images and fewer settings (under 3 minutes)")
+    st.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    st.set_defaults(func=cmd_study)
 
     c = sub.add_parser("compare", help="raycast against volpath: statistical agreement and speed against error")
     c.add_argument("scene", help="a physical-mode scene (no TF), e.g. scenes/absorb.xml or scenes/scatter.xml")

@@ -146,3 +146,39 @@ def t_image_plot(t_img, path: str, title: str) -> None:
     with io.atomic_path(path, ".png") as tmp:
         fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
+
+
+def _save(fig, path):
+    from .. import io
+
+    plt = _plt()
+    fig.tight_layout()
+    with io.atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+
+
+def flicker_plot(fl: dict, path: str) -> None:
+    """Shown fraction against camera angle, one curve per order (from the results dict)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    for o, r in fl.items():
+        ax.plot(r["angles"], r["shown_fraction"], "o-", label=f"{o} (flicker {r['flicker']:.3f})")
+    ax.set_xlabel("camera angle (degrees)")
+    ax.set_ylabel("shown fraction")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    _save(fig, path)
+
+
+def rate_error_plot(rates, curves: dict, path: str) -> None:
+    """Log-log RMSE against samples per voxel, one curve per setting."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    for name, errs in curves.items():
+        ax.loglog(rates, errs, "o-", label=name)
+    ax.set_xlabel("samples per voxel f")
+    ax.set_ylabel("RMSE against post at f = 64")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    _save(fig, path)

@@ -1,0 +1,311 @@
+"""``rcq study``: the report's experiments as one reproducible, illustrated report.
+
+``rcq study -o DIR [--quick]`` runs every experiment on the scenes in
+``scenes/`` and writes ``DIR/results.json`` (every number) and
+``DIR/index.html`` (self-contained; its images lie beside it). The HTML and
+every figure are drawn from the same ``results`` dictionary that is written
+to JSON, so the page shows exactly the stored numbers.
+
+Sections (the report's figures in brackets): sampling rate for both orders
+(4-5), the thin window on tilted layers (3, 6-7), view dependency (8-9),
+accumulation buffer and storage precision (10-13, 3.4), self-occlusion
+(14-15), a real scan (MNI152), pre-integration (beyond the report), and the
+check against Mitsuba's volpath; then the table "the report says / we
+measure / agree?".
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+import time
+
+import numpy as np
+
+from .. import io
+from ..scene import load_scene, render
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SCENES = os.path.join(os.path.dirname(os.path.dirname(HERE)), "scenes")
+
+
+def _scene(name: str) -> str:
+    return os.path.join(SCENES, name)
+
+
+def _img(name, **d):
+    scene = load_scene(_scene(name), **{k: str(v) for k, v in d.items() if k not in ("options",)})
+    if d.get("options"):
+        scene.integrator().set_options(**d["options"])
+    return render(scene)
+
+
+class Study:
+    def __init__(self, out_dir: str, quick: bool, progress=print):
+        self.out, self.quick, self.progress = out_dir, quick, progress
+        self.res = 48 if quick else 128
+        self.results: dict = {"quick": quick, "res": self.res, "sections": {}, "claims": []}
+        self.t0 = time.perf_counter()
+        os.makedirs(out_dir, exist_ok=True)
+
+    # -- helpers -----------------------------------------------------------
+    def strip(self, name, images, titles, columns=None, linear=None):
+        from .plots import image_strip
+
+        image_strip(images, titles, os.path.join(self.out, name), columns=columns, linear=linear)
+        return name
+
+    def section(self, key, title, text, images, numbers):
+        self.results["sections"][key] = {"title": title, "text": text, "images": images, "numbers": numbers}
+        self.progress(f"[{len(self.results['sections'])}/8] {title} ({time.perf_counter() - self.t0:.0f} s)")
+
+    def claim(self, says, measure, agree):
+        self.results["claims"].append({"report": says, "measured": measure, "agree": agree})
+
+    # -- sections ----------------------------------------------------------
+    def sampling(self):
+        from .convergence import f_max
+
+        rates = [0.5, 1, 2, 4, 8] if self.quick else [0.5, 1, 2, 4, 8, 16, 32]
+        res = self.res
+        imgs, titles = [], []
+        for order in ("pre", "post"):
+            for f in rates:
+                imgs.append(_img("iso.xml", order=order, f=f, res=res, shading="phong"))
+                titles.append(f"{order}, f = {f:g}")
+        name = self.strip("sampling.png", imgs, titles, columns=len(rates))
+        fm = {o: f_max(_scene("iso.xml"), order=o, shading="phong", res=res).to_dict() for o in ("pre", "post")}
+        self.section("sampling", "Sampling rate, both orders (report figs. 4-5)",
+                     "Thin-window torus, Blinn-Phong shading. f_max: the smallest rate past which doubling f "
+                     "changes no 8-bit pixel by more than 1/255.", [(name, "top: pre (classify, then "
+                                                                      "resample); bottom: post")],
+                     {"rates": rates, "f_max": fm})
+        fp, fq = fm["pre"]["f_max"], fm["post"]["f_max"]
+        text = f"pre {fp if fp is not None else '> 64'}, post {fq if fq is not None else '> 64'}"
+        self.claim("f_max = 6 (classify first) and 20 (resample first)", text,
+                   "order yes, values differ" if (fp is not None and (fq is None or fq > fp)) else "no")
+
+    def thin_window(self):
+        from .convergence import coverage
+
+        res = self.res
+        rates = [0.5, 1, 2, 4]
+        cov = {}
+        imgs, titles = [], []
+        for f in rates:
+            scene = load_scene(_scene("layers.xml"), order="post", f=str(f), res=str(res))
+            cov[f] = float(coverage(scene, f).mean())
+            imgs.append(render(scene))
+            titles.append(f"post, f = {f:g}: coverage {cov[f]:.3f}")
+        pre = _img("layers.xml", order="pre", f=1, res=res)
+        imgs.append(pre)
+        titles.append(f"pre, f = 1: max {pre.max():.3g}")
+        half = {}
+        for f in (0.5, 1):
+            s = load_scene(_scene("layers.xml"), order="post", f=str(2 * f), res=str(res), lo="69.6", hi="70.4")
+            half[f] = float(coverage(s, 2 * f).mean())
+        name = self.strip("thin_window.png", imgs, titles)
+        nums = {"coverage_post": cov, "pre_max": float(pre.max()), "half_width_double_rate": half}
+        self.section("thin_window", "The thin window on tilted layers (report figs. 3, 6-7)",
+                     "Voxel values 2(i+j)+1 are odd integers: none falls in [69.2, 70.8]. Classify first "
+                     "renders nothing; resample first shows the layer, more of it as f rises; half the "
+                     "window width needs twice the rate.", [(name, "coverage = fraction of pixels with "
+                                                               "opacity > 0")], nums)
+        self.claim("classify first misses a layer no voxel value falls into; resample first shows it",
+                   f"pre max {pre.max():.3g}; post coverage {cov[1]:.3f} at f = 1", "yes" if pre.max() == 0 else "no")
+        self.claim("half the window width needs twice the rate",
+                   f"coverage at (width, f) = (1.6, 0.5) {cov[0.5]:.3f}, (0.8, 1) {half[0.5]:.3f}; "
+                   f"(1.6, 1) {cov[1]:.3f}, (0.8, 2) {half[1]:.3f}",
+                   "yes" if half[0.5] > 0.9 * cov[0.5] and half[1] > 0.9 * cov[1] else "no")
+
+    def view(self):
+        from .convergence import flicker, orbit
+
+        res = self.res
+        angles = list(range(0, 91, 30 if self.quick else 10))
+        fl = {o: flicker(_scene("layers.xml"), order=o, f=1.0, lo=68.5, hi=69.5, res=res, angles=angles).to_dict()
+              for o in ("pre", "post")}
+        imgs, titles = [], []
+        for o in ("pre", "post"):
+            scene = load_scene(_scene("layers.xml"), order=o, f="1", res=str(res), lo="68.5", hi="69.5")
+            base = None
+            for a in angles[:4]:
+                base = orbit(scene, float(a), base)
+                imgs.append(render(scene))
+                titles.append(f"{o}, {a} deg")
+        name = self.strip("view.png", imgs, titles, columns=4)
+        from .plots import flicker_plot
+
+        curve = "flicker.png"
+        flicker_plot(fl, os.path.join(self.out, curve))
+        self.section("view", "View dependency (report figs. 8-9)",
+                     "Layers with the window [68.5, 69.5] at f = 1, the camera orbiting in steps. Shown fraction: "
+                     "coverage at f = 1 over coverage at f = 32 of the same order; flicker: its spread.",
+                     [(name, "rotation sequence"), (curve, "shown fraction against angle")],
+                     {"flicker": fl})
+        self.claim("classify first is view independent; resample first flickers on thin structures",
+                   f"flicker pre {fl['pre']['flicker']:.4f}, post {fl['post']['flicker']:.4f}",
+                   "yes" if fl["post"]["flicker"] > 5 * fl["pre"]["flicker"] else "no")
+
+    def precision(self):
+        from .precision_study import run_precision
+
+        sub = os.path.join(self.out, "precision")
+        res = run_precision(_scene("fog.xml"), sub, quick=self.quick, progress=lambda line: None)
+        imgs = [("precision/fig10_error_vs_bits.png", "fig. 10: error against buffer bits"),
+                ("precision/fig11_fog_lsb.png", "fig. 11: fog at the LSB of 6-16 bits"),
+                ("precision/fig12_13_buffers.png", "figs. 12-13: buffer sizes and differences against float"),
+                ("precision/sqrt_encoding.png", "section 3.4: square-root opacity encoding")]
+        # The thinnest fog M bits hold, 2^-M per voxel, over the tunnel's 128 voxels.
+        fog_loss = {m: float(1 - (1 - 2.0**-m) ** 128) for m in (6, 8, 10, 12, 14, 16)}
+        res["thinnest_fog_loss_128_voxels"] = fog_loss
+        self.section("precision", "Accumulation buffer and storage precision (report figs. 10-13, 3.4)",
+                     "Fog tunnel, f = 1, 128 samples per ray; errors in units of the 8-bit output's LSB against "
+                     "the float result.", imgs, res)
+        within = res["fig10"]["max_within_1_lsb_from_bits"]
+        self.claim("from 16 buffer bits the maximum error is within one LSB (fig. 10)",
+                   f"within 1 LSB from {within['front_to_back']} bits (front to back), "
+                   f"{within['back_to_front']} (back to front)",
+                   _within_verdict(within["front_to_back"]))
+        stats = {s["bits"]: s["max_lsb"] for s in res["fig12_13"]}
+        self.claim("beyond 14 buffer bits the errors are negligible (figs. 12-13)",
+                   ", ".join(f"{b}: {v:.2f}" for b, v in stats.items()) + " LSB max",
+                   "yes" if stats.get(16, 99) < 1.0 else "no")
+        self.claim("fog needs at least 12 bits (fig. 11)",
+                   "the thinnest fog M bits hold dims a 128-voxel tunnel by "
+                   + ", ".join(f"{m}: {100 * v:.1f} %" for m, v in fog_loss.items()),
+                   "yes" if fog_loss[12] < 0.05 < fog_loss[8] else "no")
+        rows = {r[0]: r for r in res["sqrt"]["rows"]}
+        self.claim("square-root encoding stretches 8 bits for thin fog (3.4)",
+                   f"mean error {rows['linear 8 bits'][2]:.3f} (8 linear), {rows['sqrt 8 bits'][2]:.3f} (8 sqrt), "
+                   f"{rows['linear 16 bits'][2]:.3f} (16 linear) LSB",
+                   "yes" if rows["sqrt 8 bits"][2] < rows["linear 8 bits"][2] else "no")
+
+    def selfocc(self):
+        res = self.res
+        kw = dict(res=res, spp=4, f=8)
+        post = _img("selfocc.xml", order="post", **kw)
+        tri = _img("selfocc.xml", order="pre", **kw)
+        goss = _img("selfocc.xml", order="pre", options={"interpolation": "goss"}, **kw)
+        tri_blue = _img("selfocc.xml", order="pre", empty="0 0 1", **kw)
+        band = np.zeros(post.shape[:2], bool)
+        for other in (tri, goss):
+            band |= np.abs(other - post).max(axis=-1) > 1 / 255
+        e_tri = float(np.abs(tri - post)[band].mean()) if band.any() else 0.0
+        e_goss = float(np.abs(goss - post)[band].mean()) if band.any() else 0.0
+        name = self.strip("selfocc.png", [post, tri, goss, tri_blue],
+                          ["post (reference)", "pre + trilinear", "pre + Goss", "pre + trilinear, blue empty class"])
+        self.section("selfocc", "Self-occlusion: trilinear against Goss (report figs. 14-15)",
+                     "A bright opaque region next to empty voxels; error in the boundary band against post.",
+                     [(name, "")], {"band_pixels": int(band.sum()), "error_trilinear": e_tri, "error_goss": e_goss})
+        self.claim("Goss interpolation is consistent with the reference; trilinear darkens or shifts colour",
+                   f"band error trilinear {e_tri:.4f}, Goss {e_goss:.4f}", "yes" if e_goss < 0.25 * e_tri else "no")
+
+    def real_volume(self):
+        if not os.path.isfile(_scene("data/mni.vol")):
+            self.section("real_volume", "A real scan: MNI152 T1 (unavailable)",
+                         "nilearn is not installed: pip install --no-deps nilearn==0.14.1", [], {})
+            return
+        res = self.res * 2
+        cases = [("post", "phong", {}), ("pre", "phong", {"interpolation": "goss"}), ("preintegrated", "none", {})]
+        imgs, titles, times = [], [], {}
+        for order, shading, opts in cases:
+            scene = load_scene(_scene("mni.xml"), order=order, res=str(res), shading=shading)
+            if opts:
+                scene.integrator().set_options(**opts)
+            render(scene)
+            t0 = time.perf_counter()
+            imgs.append(render(scene))
+            times[order] = time.perf_counter() - t0
+            titles.append(f"{order}: {times[order]:.2f} s")
+        name = self.strip("mni.png", imgs, titles)
+        self.section("real_volume", "A real scan: the MNI152 T1 template",
+                     "197 x 233 x 189 voxels from nilearn's wheel, read with nibabel; T1 preset "
+                     "(scenes/mni.xml), f = 1.", [(name, "post + Phong, pre/Goss + Phong, preintegrated")],
+                     {"seconds": times, "res": res})
+
+    def preintegration(self):
+        from .plots import rate_error_plot
+
+        res = self.res
+        rates = [0.5, 1, 2, 4, 8]
+        ref = _img("iso.xml", f=64, res=res)
+        curves = {}
+        for order in ("post", "preintegrated"):
+            curves[order] = [float(np.sqrt(np.mean((_img("iso.xml", order=order, f=f, res=res) - ref) ** 2)))
+                             for f in rates]
+        name = "preintegration.png"
+        rate_error_plot(rates, curves, os.path.join(self.out, name))
+        self.section("preintegration", "Beyond the report: pre-integrated classification",
+                     "Thin-window torus; each segment integrated between its end values (Engel et al. 2001).",
+                     [(name, "")], {"rates": rates, "rmse": curves})
+
+    def volpath(self):
+        from .compare import run_compare
+
+        sub = os.path.join(self.out, "compare")
+        res = run_compare(_scene("absorb.xml"), sub, res=24 if self.quick else 48, quick=self.quick,
+                          progress=lambda line: None)
+        self.section("volpath", "Checked against Mitsuba's volpath",
+                     "Absorption only, environment light. Agreement: per-pixel Welch t with a Šidák correction, "
+                     "sum of t², image mean; speed against error against a same-pixel reference.",
+                     [("compare/t_image.png", "t image"), ("compare/speed_vs_error.png", "speed against error")],
+                     {k: res[k] for k in ("agreement", "rows", "time_to_rmse")})
+        ag = res["agreement"]
+        self.claim("(beyond the report) the ray caster computes the physical emission-absorption integral",
+                   f"agrees with volpath: p pixel {ag['p_pixel']:.3g}, p mean {ag['p_mean']:.3g}",
+                   "yes" if ag["passed"] else "no")
+
+    # -- output --------------------------------------------------------------
+    def write(self):
+        self.results["seconds"] = time.perf_counter() - self.t0
+        with io.atomic_path(os.path.join(self.out, "results.json"), ".json") as tmp, open(tmp, "w") as fh:
+            json.dump(self.results, fh, indent=2, default=float)
+        with io.atomic_path(os.path.join(self.out, "index.html"), ".html") as tmp, open(tmp, "w") as fh:
+            fh.write(render_html(self.results))
+
+
+def _within_verdict(bits) -> str:
+    if bits is None:
+        return "no"
+    return "yes" if bits == 16 else ("yes (sooner)" if bits < 16 else "no (later)")
+
+
+def render_html(results: dict) -> str:
+    """The page, from the results dictionary alone."""
+    e = html.escape
+    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>rcq study</title>",
+             "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
+             "img{max-width:100%}table{border-collapse:collapse}td,th{border:1px solid #999;padding:4px 8px;"
+             "font-size:90%;vertical-align:top}pre{background:#f4f4f4;padding:6px;overflow:auto;font-size:80%}"
+             "</style></head><body>",
+             "<h1>rcq study: HPL-96-130 reproduced</h1>",
+             f"<p>{'Quick run' if results['quick'] else 'Full run'}, images {results['res']}&sup2;, "
+             f"{results.get('seconds', 0):.0f} s. Every number below is in <code>results.json</code>.</p>",
+             "<h2 id='claims'>The report says / we measure / agree?</h2><table><tr><th>the report says</th>"
+             "<th>we measure</th><th>agree?</th></tr>"]
+    for c in results["claims"]:
+        parts.append(f"<tr class='claim'><td>{e(c['report'])}</td><td>{e(c['measured'])}</td>"
+                     f"<td>{e(c['agree'])}</td></tr>")
+    parts.append("</table>")
+    for key, sec in results["sections"].items():
+        parts.append(f"<h2 id='{e(key)}'>{e(sec['title'])}</h2><p>{e(sec['text'])}</p>")
+        for src, caption in sec["images"]:
+            parts.append(f"<figure><img src='{e(src)}' alt='{e(caption)}'><figcaption>{e(caption)}"
+                         "</figcaption></figure>")
+        numbers = json.dumps(sec["numbers"], indent=1, default=float)[:6000]
+        parts.append(f"<details><summary>numbers</summary><pre>{e(numbers)}</pre></details>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration", "volpath")
+
+
+def run_study(out_dir: str, *, quick: bool = False, progress=print) -> dict:
+    study = Study(out_dir, quick, progress)
+    for name in SECTIONS:
+        getattr(study, name)()
+    study.write()
+    return study.results

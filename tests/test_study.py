@@ -1,0 +1,57 @@
+"""rcq study --quick: every section, table row and image; figures drawn from results.json."""
+
+import json
+import os
+import re
+import time
+
+import matplotlib.image as mpimg
+import numpy as np
+
+from rcq import cli
+from rcq.analysis import plots
+from rcq.analysis.study import SECTIONS
+
+
+def test_quick_study(tmp_path, capsys):
+    out = tmp_path / "study"
+    t0 = time.perf_counter()
+    assert cli.main(["study", "-o", str(out), "--quick"]) == 0
+    seconds = time.perf_counter() - t0
+    printed = capsys.readouterr().out
+    assert "[8/8]" in printed  # progress, one line per experiment
+    assert seconds < 180
+    res = json.load(open(out / "results.json"))
+    page = open(out / "index.html").read()
+    # Every section, every claim row.
+    assert list(res["sections"]) == list(SECTIONS)
+    for key, sec in res["sections"].items():
+        assert f"id='{key}'" in page
+        for src, _ in sec["images"]:
+            path = out / src
+            assert path.is_file(), src
+            img = mpimg.imread(path)
+            assert img.std() > 0.02, f"{src} is blank"
+    rows = re.findall(r"<tr class='claim'>", page)
+    assert len(rows) == len(res["claims"]) >= 10
+    for c in res["claims"]:
+        assert c["report"].replace("'", "&#x27;") in page
+        assert c["agree"] != "no", c
+    # Report's topics all present.
+    topics = " ".join(c["report"] for c in res["claims"])
+    for words in ("f_max", "half the window width", "flickers", "16 buffer bits", "14 buffer bits",
+                  "fog needs at least 12 bits", "Goss"):
+        assert words in topics, words
+    # The figures are drawn from the stored numbers: redraw two from
+    # results.json alone and compare pixels with the written files.
+    fl = res["sections"]["view"]["numbers"]["flicker"]
+    plots.flicker_plot(fl, str(tmp_path / "flicker_again.png"))
+    pi = res["sections"]["preintegration"]["numbers"]
+    plots.rate_error_plot(pi["rates"], pi["rmse"], str(tmp_path / "pi_again.png"))
+    for again, orig in (("flicker_again.png", "flicker.png"), ("pi_again.png", "preintegration.png")):
+        np.testing.assert_array_equal(mpimg.imread(tmp_path / again), mpimg.imread(out / orig))
+    curves = res["sections"]["precision"]["numbers"]["fig10"]["curves"]
+    plots.error_vs_bits_plot(curves, str(tmp_path / "fig10_again.png"))
+    np.testing.assert_array_equal(mpimg.imread(tmp_path / "fig10_again.png"),
+                                  mpimg.imread(out / "precision" / "fig10_error_vs_bits.png"))
+    assert os.path.getsize(out / "index.html") > 2000
