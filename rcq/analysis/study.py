@@ -44,7 +44,7 @@ def _img(name, **d):
 class Study:
     def __init__(self, out_dir: str, quick: bool, progress=print):
         self.out, self.quick, self.progress = out_dir, quick, progress
-        self.res = 48 if quick else 128
+        self.res = 48 if quick else 192
         self.results: dict = {"quick": quick, "res": self.res, "sections": {}, "claims": []}
         self.t0 = time.perf_counter()
         os.makedirs(out_dir, exist_ok=True)
