@@ -33,9 +33,8 @@ def main(argv=None) -> int:
     import sys
 
     sys.path.insert(0, ROOT)
-    from scenes import generate
-
     from rcq.scene import load_scene, render
+    from scenes import generate
 
     generate.ensure(["mni"])
     rows = []
