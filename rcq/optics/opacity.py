@@ -57,7 +57,10 @@ def neg_log1m(a):
     p = dr.fma(a, p, 1.0)
     series = a * p
     direct = -dr.log(dr.maximum(1.0 - a, 1e-38))
-    return dr.minimum(dr.select(a < LOG1P_SWITCH, series, direct), TAU_MAX)
+    tau = dr.select(a < LOG1P_SWITCH, series, direct)
+    # a = 1 is opaque at any step: TAU_MAX, not -log(1e-38) = 87.5, which
+    # divided by f = 64 would leave a fully opaque voxel 25 % transparent.
+    return dr.select(a >= 1.0, TAU_MAX, dr.minimum(tau, TAU_MAX))
 
 
 def one_minus_exp(tau):
