@@ -110,7 +110,7 @@ def cmd_study(args) -> int:
 
     rcq.set_variant(args.variant)
     generate.ensure()
-    res = run_study(args.output, quick=args.quick, progress=lambda line: print(line, flush=True))
+    res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=lambda line: print(line, flush=True))
     bad = [c for c in res["claims"] if c["agree"] == "no"]
     print(f"{len(res['claims'])} claims, {len(bad)} not reproduced; {res['seconds']:.0f} s -> "
           f"{args.output}/index.html, results.json")
@@ -188,6 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("study", help="the report's experiments as one illustrated report (index.html)")
     st.add_argument("-o", "--output", required=True, help="output folder")
     st.add_argument("--quick", action="store_true", help="small images and fewer settings (under 3 minutes)")
+    st.add_argument("--fresh", action="store_true",
+                    help="redo every section (by default sections finished before, in DIR/.sections, are kept)")
     st.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
     st.set_defaults(func=cmd_study)
 

@@ -24,10 +24,38 @@ def _unwrap(exc: Exception) -> Exception:
     return exc
 
 
+def volume_files(path: str, defaults: dict) -> list[str]:
+    """The ``.vol`` files a scene names (``<string name="filename">`` inside a
+    ``<volume>``), with ``$name`` filled from ``defaults`` and the file's
+    ``<default>``s, resolved against the scene's folder."""
+    import re
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise SceneError(f"scene file {path!r} is not valid XML: {exc}") from None
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in defaults.items()})
+    out = []
+    for vol in root.iter("volume"):
+        for s in vol.iter("string"):
+            if s.get("name") == "filename":
+                name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), s.get("value", ""))
+                full = name if os.path.isabs(name) else os.path.join(os.path.dirname(os.path.abspath(path)), name)
+                if full.endswith(".vol"):
+                    out.append(full)
+    return out
+
+
 def load_scene(path: str, **defaults):
-    """``mi.load_file`` with a check that the file exists and clean errors."""
+    """``mi.load_file`` with checks first (the file, its ``.vol`` grids) and clean errors."""
+    from .volfile import check_vol
+
     if not os.path.isfile(path):
         raise SceneError(f"scene file {path!r} does not exist")
+    for vol in volume_files(path, defaults):
+        check_vol(vol)
     try:
         return mi.load_file(path, **{k: str(v) for k, v in defaults.items()})
     except RuntimeError as exc:

@@ -35,6 +35,62 @@ def write_vol(path: str, data: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
+BYTES_PER_VOXEL = 4 * 3 + 16  # Mitsuba's grid, rcq's copy and texture (float32), a pre-classified RGBA grid
+
+
+def available_memory() -> int | None:
+    """MemAvailable from /proc/meminfo in bytes (None where unknown)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def check_vol(path: str, memory: int | None = None) -> tuple[int, int, int, int]:
+    """Check a ``.vol`` file before Mitsuba reads it; returns (x, y, z, channels).
+
+    Refuses, with a SceneError naming the file: a missing file, a header that
+    is not Mitsuba's, an encoding other than float32, a size the machine's
+    memory cannot hold (with the estimate, before anything is allocated), and
+    a file whose length disagrees with its header (truncated, or a header
+    that lies).
+    """
+    if not os.path.isfile(path):
+        raise SceneError(f"volume file {path!r} does not exist")
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        head = fh.read(HEADER.size)
+    if len(head) < HEADER.size:
+        raise SceneError(f"volume file {path!r} is truncated: {size} bytes, shorter than a header")
+    magic, version, enc, x, y, z, c, *_ = HEADER.unpack(head)
+    if magic != b"VOL" or version != 3:
+        raise SceneError(f"volume file {path!r} is not a Mitsuba .vol file (version 3)")
+    if enc != 1:
+        raise SceneError(f"volume file {path!r}: encoding {enc} is not supported (only 1 = float32)")
+    if min(x, y, z, c) <= 0:
+        raise SceneError(f"volume file {path!r}: header gives a size of {x}x{y}x{z}x{c}")
+    voxels = x * y * z
+    need = voxels * (BYTES_PER_VOXEL + 4 * (c - 1))
+    memory = available_memory() if memory is None else memory
+    if memory is not None and need > memory:
+        raise SceneError(
+            f"volume file {path!r}: a {x}x{y}x{z}x{c} grid needs about {need / 2**30:.1f} GiB "
+            f"({BYTES_PER_VOXEL} bytes per voxel: Mitsuba's copy, rcq's copy and texture, a pre-classified "
+            f"grid) but {memory / 2**30:.1f} GiB are available; refusing before allocating"
+        )
+    expected = HEADER.size + 4 * voxels * c
+    if size != expected:
+        raise SceneError(
+            f"volume file {path!r}: header says {x}x{y}x{z}x{c} float32 ({expected} bytes) "
+            f"but the file has {size} bytes"
+        )
+    return x, y, z, c
+
+
 def read_vol(path: str) -> np.ndarray:
     """Read a float32 ``.vol`` file into a (Z, Y, X, C) array, checking its size."""
     if not os.path.isfile(path):

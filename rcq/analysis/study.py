@@ -58,7 +58,6 @@ class Study:
 
     def section(self, key, title, text, images, numbers):
         self.results["sections"][key] = {"title": title, "text": text, "images": images, "numbers": numbers}
-        self.progress(f"[{len(self.results['sections'])}/8] {title} ({time.perf_counter() - self.t0:.0f} s)")
 
     def claim(self, says, measure, agree):
         self.results["claims"].append({"report": says, "measured": measure, "agree": agree})
@@ -303,9 +302,33 @@ def render_html(results: dict) -> str:
 SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration", "volpath")
 
 
-def run_study(out_dir: str, *, quick: bool = False, progress=print) -> dict:
+def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print) -> dict:
+    """Run every section; a section finished before (its checkpoint in
+    ``DIR/.sections/``, from a run of the same mode) is kept, not redone, so an
+    interrupted study resumes where it stopped. ``fresh`` discards them."""
     study = Study(out_dir, quick, progress)
+    ckpt_dir = os.path.join(out_dir, ".sections")
+    if fresh and os.path.isdir(ckpt_dir):
+        import shutil
+
+        shutil.rmtree(ckpt_dir)
+    os.makedirs(ckpt_dir, exist_ok=True)
     for name in SECTIONS:
+        ckpt = os.path.join(ckpt_dir, f"{name}-{'quick' if quick else 'full'}.json")
+        if os.path.isfile(ckpt):
+            with open(ckpt) as fh:
+                saved = json.load(fh)
+            study.results["sections"][name] = saved["section"]
+            study.results["claims"].extend(saved["claims"])
+            progress(f"[{len(study.results['sections'])}/8] {saved['section']['title']}: done before, kept")
+            continue
+        n_claims = len(study.results["claims"])
         getattr(study, name)()
+        with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w") as fh:
+            json.dump({"section": study.results["sections"][name],
+                       "claims": study.results["claims"][n_claims:]}, fh, default=float)
+        # Reported once its checkpoint is on disk: a section announced done is never redone.
+        progress(f"[{len(study.results['sections'])}/8] {study.results['sections'][name]['title']} "
+                 f"({time.perf_counter() - study.t0:.0f} s)")
     study.write()
     return study.results

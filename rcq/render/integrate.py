@@ -58,6 +58,12 @@ class VolumeRenderer:
             self._grid = find_grid(scene)
             self._grid_key = key
             g = self._grid
+            if self.options.physical and float(g.data.min()) < 0.0:
+                warnings.warn(
+                    f"raycast: the sigma_t grid holds negative values (min {float(g.data.min()):.3g}); physical "
+                    "mode clamps extinction at 0 (as volpath's majorant-based tracking cannot use them either)",
+                    stacklevel=2,
+                )
             if self.options.physical and g.albedo != 0.0:
                 if g.albedo is None:
                     warnings.warn("raycast: the medium's albedo is not a constant; physical mode renders "
