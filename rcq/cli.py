@@ -30,10 +30,11 @@ def _friendly(exc: BaseException) -> str:
     """The most useful line of an error, digging into Mitsuba's wrapped ones."""
     from .errors import RcqError
 
-    seen = exc
-    while seen is not None:
+    seen, visited = exc, set()
+    while seen is not None and id(seen) not in visited:  # chains can loop
         if isinstance(seen, RcqError):
             return str(seen)
+        visited.add(id(seen))
         seen = seen.__cause__ or seen.__context__
     text = str(exc)
     for marker in ("OptionError: ", "SceneError: ", "BackendError: ", "RcqError: "):

@@ -59,7 +59,10 @@ def load_scene(path: str, **defaults):
     try:
         return mi.load_file(path, **{k: str(v) for k, v in defaults.items()})
     except RuntimeError as exc:
-        raise _unwrap(exc) from exc
+        ours = _unwrap(exc)
+        if ours is exc:
+            raise
+        raise ours from exc
 
 
 def raycaster(scene):

@@ -79,9 +79,13 @@ def test_absurd_grid_is_refused_before_allocating(tmp_path):
         check_vol(str(path), memory=24 * 2**30)
 
 
-def test_zero_image_size(capsys):
+def test_zero_and_negative_image_size(capsys):
     err = _cli_error(capsys, scene_path("absorb.xml"), "-o", "/tmp/never.exr", "-D", "res=0")
-    assert "res" in err or "size" in err or "width" in err
+    assert "image size must be positive (got 0x0)" in err
+    # Mitsuba's own error for a negative size (this once looped forever in
+    # rcq's error reporting, on an exception chained to itself).
+    err = _cli_error(capsys, scene_path("absorb.xml"), "-o", "/tmp/never.exr", "-D", "res=-3")
+    assert "value -3 is out of bounds" in err
 
 
 def test_unknown_raycast_option_in_xml(tmp_path, capsys):
