@@ -16,6 +16,12 @@ from rcq.render.options import RaycastOptions
 DOC = r"""
 Emission-absorption ray casting through a scene's grid volume (rcq).
 
+Bad input is rejected with an error that names the option or file: unknown
+options, wrong values, NaN/Inf in the grid (negative values in physical mode
+are clamped, with a warning), malformed TFs, multi-channel grids, scenes
+without one heterogeneous medium. A fully opaque voxel stays opaque at any
+rate; the camera may sit inside the volume. See the README's "Limits".
+
 The scene's volume is declared as for ``volpath``: a shape with a ``null``
 BSDF whose ``interior`` is a ``heterogeneous`` medium with a ``gridvolume``
 ``sigma_t``. Switching the integrator's type between ``raycast`` and
