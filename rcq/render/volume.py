@@ -101,6 +101,22 @@ def _parse_to_local(desc: str) -> np.ndarray:
     return np.array([float(x) for x in nums], dtype=np.float64).reshape(4, 4)
 
 
+def _check_memory(shape) -> None:
+    """Refuse a grid whose copies (rcq's array, texture, a pre-classified grid)
+    would not fit in the available memory, before making them."""
+    from ..volfile import available_memory
+
+    voxels = int(np.prod(shape[:3]))
+    need = voxels * (4 * 2 + 16)
+    avail = available_memory()
+    if avail is not None and need > avail:
+        z, y, x = shape[:3]
+        raise SceneError(
+            f"raycast: a {x}x{y}x{z} grid needs about {need / 2**30:.1f} GiB more (rcq's copy, texture and a "
+            f"pre-classified grid) but {avail / 2**30:.1f} GiB are available; refusing before allocating"
+        )
+
+
 def volume_shapes(scene) -> list:
     """Shapes of the scene whose interior is a heterogeneous medium."""
     out = []
@@ -129,6 +145,7 @@ def find_grid(scene) -> Grid:
     if "sigma_t.data" not in params:
         raise SceneError("raycast: the medium's 'sigma_t' must be a 'gridvolume'")
     tensor = params["sigma_t.data"]
+    _check_memory(tensor.shape)
     data = np.array(tensor, dtype=np.float32)
     if data.ndim != 4:
         raise SceneError(f"raycast: 'sigma_t' grid has unexpected shape {data.shape}")
