@@ -99,6 +99,10 @@ the environment emitter is seen through the volume.
    - |int|
    - N of the N x N pre-integration table, 16 to 4096, or 0: about 12
      entries across the TF's narrowest feature, 256 to 4096 (Default: 0)
+ * - empty_space_skipping
+   - |bool|
+   - Jump over 8^3-voxel blocks where no sample can have opacity; the image
+     is bit for bit the same (Default: true)
  * - jitter
    - |bool|
    - Shift each pixel sample's samples by a random fraction of the step (from
@@ -139,6 +143,7 @@ KNOWN = {
     "shading", "ambient", "diffuse", "specular", "shininess",
     "compositing", "accumulation_bits", "rounding", "storage_bits", "alpha_encoding",
     "opacity_aov", "opacity_correction", "shadow_samples_per_voxel", "preintegration_table", "jitter",
+    "empty_space_skipping",
 }
 
 
@@ -223,6 +228,7 @@ def options_from_props(props) -> RaycastOptions:
         shadow_samples_per_voxel=props.get("shadow_samples_per_voxel", 2.0),
         preintegration_table=props.get("preintegration_table", 0),
         jitter=props.get("jitter", False),
+        empty_space_skipping=props.get("empty_space_skipping", True),
         compositing=props.get("compositing", "front_to_back"),
         accumulation_bits=props.get("accumulation_bits", 0),
         rounding=props.get("rounding", "nearest"),

@@ -28,6 +28,7 @@ from .classify import make_classifier
 from .options import RaycastOptions
 from .preintegrate import table_for
 from .scatter import make_source
+from .skip import skipper_for
 from .volume import Grid
 
 
@@ -117,12 +118,19 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     acc = comp.init(dr.width(t0), background)
     stop = comp.alive(acc) is not None
 
+    skipper = None
+    if opts.empty_space_skipping and not preintegrated:
+        skipper = skipper_for(grid, opts, lights, view, grid.skip_cache)
+        if skipper.fraction == 0.0:
+            skipper = None  # nothing to skip: keep the kernel free of the lookups
+
     # Pre-integration reads the data at segment ends; the end shared with the
     # previous segment is carried (the front end front to back, the back end
     # back to front).
     v_carried = tex.eval(a + b * (t1 if reverse else t0))[0] if preintegrated else mi.Float(0.0)
 
     i = mi.Float(0.0)
+    taken = mi.Float(0.0)
     while active:
         j = n - 1.0 - i if reverse else i  # segment index: back to front walks them in reverse
         s = dr.maximum(dr.fma(j, dt, t0) - offset, t0)
@@ -148,9 +156,23 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
             if source is not None:
                 color = source(dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))
         acc = comp.step(acc, tau, color)
-        i += 1.0
+        taken += 1.0
+        if skipper is not None:
+            # In an empty block: go on at the first segment whose sample lies
+            # beyond the block (every sample before it adds exactly nothing).
+            blk = skipper.block(p)
+            empty = skipper.empty(blk)
+            t_cross = skipper.crossing(blk, a, b, leaving=not reverse)
+            if reverse:
+                j_next = dr.minimum(dr.floor((t_cross - t0 + offset) / dt - 0.5), j - 1.0)
+                i_next = n - 1.0 - j_next
+            else:
+                i_next = dr.maximum(dr.ceil((t_cross - t0 + offset) / dt - 0.5), j + 1.0)
+            i = dr.select(empty & dr.isfinite(t_cross), dr.maximum(i_next, i + 1.0), i + 1.0)
+        else:
+            i += 1.0
         active &= i < n
         if stop:
             active &= comp.alive(acc)
     C, T = comp.finish(acc)
-    return C, T, i
+    return C, T, taken

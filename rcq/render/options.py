@@ -90,6 +90,9 @@ class RaycastOptions:
             table (``order="preintegrated"``), 16 to 4096, or 0 (auto: a
             power of two with 12 entries across the TF's narrowest feature,
             256 to 4096; see :func:`rcq.render.preintegrate.auto_resolution`).
+        empty_space_skipping: jump over blocks of 8^3 voxels where no sample
+            can have opacity (exactly the same image; not for
+            ``preintegrated``).
         jitter: offset each pixel sample's first sample by a random fraction
             of the step (from the scene's sampler).
         shadow_samples_per_voxel: rate of the shadow march of single
@@ -124,6 +127,7 @@ class RaycastOptions:
     shadow_samples_per_voxel: float = 2.0
     preintegration_table: int = 0
     jitter: bool = False
+    empty_space_skipping: bool = True
     compositing: str = "front_to_back"
     accumulation_bits: int = 0
     rounding: str = "nearest"
@@ -174,6 +178,8 @@ class RaycastOptions:
         object.__setattr__(self, "preintegration_table",
                            0 if self.preintegration_table == 0 else
                            _integer("preintegration_table", self.preintegration_table, 16, 4096))
+        if not isinstance(self.empty_space_skipping, bool):
+            raise OptionError("raycast: 'empty_space_skipping' must be true or false")
         if not isinstance(self.jitter, bool):
             raise OptionError(f"raycast: 'jitter' must be true or false (got {self.jitter!r})")
         if self.order == "pre" and self.tf is None:

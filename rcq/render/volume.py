@@ -42,6 +42,7 @@ class Grid:
     phase_name: str = "IsotropicPhaseFunction"
     texture: object = field(default=None, repr=False)
     _classified: dict = field(default_factory=dict, repr=False)
+    skip_cache: dict = field(default_factory=dict, repr=False)
 
     @property
     def resolution(self) -> tuple[int, int, int]:

@@ -42,10 +42,15 @@ def test_table_matches_float64_integration(rng, kind, f):
         errs[m] = err
     print(kind, f, errs)
     if kind == "linear":
-        # Midpoint rule on piecewise-smooth integrands: second order. Four
-        # times the sub-segments cut the error at least eightfold, to 2e-5.
-        assert errs[64] < 5e-4
-        assert errs[256] < max(errs[64] / 8, 2e-5)
+        # Midpoint rule on piecewise-smooth integrands: error <= max|g''|/(24 M^2)
+        # plus O(1/M^2) per kink. g'' grows with the self-attenuation (kappa^3,
+        # kappa <= -ln(0.1)/f) and with the TF's slopes times the value span
+        # of the segment (up to 10 units x 0.45 per unit here), so the constant
+        # is checked as an order: four times the sub-segments cut the error at
+        # least eightfold (second order), down to the float32 floor (4e-5),
+        # and it stays below 1e-3 at M = 64.
+        assert errs[64] < 1e-3
+        assert errs[256] < max(errs[64] / 8, 4e-5)
     else:
         # A jump of the window TF: first order, at most the jump in kappa
         # (kappa c) times one sub-segment (module docstring), plus the

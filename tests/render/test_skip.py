@@ -1,0 +1,70 @@
+"""Empty-space skipping: the same image bit for bit, fewer samples."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.render.options import RaycastOptions
+from rcq.render.skip import _block_extrema, empty_blocks
+from rcq.render.volume import find_grid
+from rcq.scene import load_scene, render
+from tests.conftest import grid_scene, scene_path
+
+
+def _render(scene, skip):
+    r = scene.integrator().renderer
+    r.set_options(empty_space_skipping=skip)
+    r.count_samples = True
+    img = render(scene, seed=2)
+    return img, float(dr.sum(r.last_steps)[0])
+
+
+@pytest.mark.parametrize("d", [
+    {"order": "post"},
+    {"order": "post", "shading": "phong"},
+    {"order": "pre"},
+    {"order": "pre", "options": {"interpolation": "goss", "compositing": "back_to_front"}},
+    {"order": "post", "options": {"accumulation_bits": 12}},
+    {"order": "post", "options": {"jitter": True}},
+])
+def test_skipping_changes_no_bit(d):
+    scene = load_scene(scene_path("iso.xml"), res="48", **{k: v for k, v in d.items() if k != "options"})
+    if "options" in d:
+        scene.integrator().set_options(**d["options"])
+    full, n_full = _render(scene, False)
+    skipped, n_skip = _render(scene, True)
+    assert np.array_equal(full, skipped)
+    assert n_skip < 0.8 * n_full  # the torus leaves most blocks empty
+
+
+def test_physical_mode_skips_exact_zeros(rng):
+    data = np.zeros((32, 32, 32), np.float32)
+    data[10:20, 8:24, 12:16] = rng.uniform(0.5, 2, (10, 16, 4))
+    scene = mi.load_dict(grid_scene(data, env=[1, 1, 1], scale=3.0,
+                                    integrator={"type": "raycast", "termination": 0.0}))
+    full, n_full = _render(scene, False)
+    skipped, n_skip = _render(scene, True)
+    assert np.array_equal(full, skipped) and n_skip < 0.7 * n_full
+
+
+def test_block_extrema_include_the_border(rng):
+    v = rng.uniform(0, 1, (10, 9, 17))
+    mn, mx = _block_extrema(v, 4)
+    assert mn.shape == (3, 3, 5)
+    # Block (1, 0, 2) spans voxels z 4..7, y 0..3, x 8..11, plus one on each side (clamped).
+    sub = v[3:9, 0:5, 7:13]
+    assert mn[1, 0, 2] == sub.min() and mx[1, 0, 2] == sub.max()
+
+
+def test_blocks_are_conservative_for_the_window():
+    scene = load_scene(scene_path("layers.xml"))
+    grid = find_grid(scene)
+    empty = empty_blocks(grid, scene.integrator().options)
+    # Values 2(i+j)+1: a block and its border hold a range of values; it may
+    # be skipped only if [69.2, 70.8] lies outside that range.
+    mn, mx = _block_extrema(grid.data.astype(np.float64), 8)
+    touches = (mx >= 69.2) & (mn <= 70.8)
+    assert not np.any(empty & touches)
+    assert np.any(empty)
+    assert RaycastOptions().empty_space_skipping  # on by default
