@@ -19,6 +19,7 @@ from common import BENCH_TF, git_rev, machine, sphere_density, volume_scene
 
 VARIANTS = {
     "float front-to-back (baseline)": {},
+    "empty-space skipping off": {"empty_space_skipping": False},
     "fixed 16-bit front-to-back": {"accumulation_bits": 16},
     "fixed 32-bit front-to-back": {"accumulation_bits": 32},
     "float back-to-front": {"compositing": "back_to_front"},

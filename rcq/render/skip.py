@@ -4,7 +4,8 @@ The grid is cut into blocks of k^3 voxels (k = 8). A block is *empty* when no
 point inside it can have a nonzero opacity: the trilinear interpolant at a
 point of block b reads the voxels of b and one voxel beyond it on every
 side, and lies between their minimum and maximum (widened by float32
-rounding), so the block is empty when
+rounding). Those are bounded by the extrema of b and its 26 neighbouring
+blocks (conservative, and cheap to compute), so the block is empty when
 
 * post: the TF's largest opacity over that value range is 0;
 * pre: the largest pre-classified opacity over those voxels is 0;
@@ -32,22 +33,21 @@ BLOCK = 8
 
 
 def _block_extrema(values: np.ndarray, k: int):
-    """Per-block min and max over each block plus one voxel on every side.
+    """Per-block bounds on the values within each block plus one voxel around it.
 
-    A 3x3x3 min/max filter (edge-clamped, as the texture clamps) gives each
-    voxel the extrema of its neighbourhood; the block's extrema over those
-    are the extrema over the block and its one-voxel border.
+    The exact extrema of each block (a reshape), then the extrema over the
+    block and its 26 neighbours: a superset of the one-voxel border, so the
+    bounds are conservative, and cheap (no filter over the full grid).
     """
     from scipy import ndimage
 
-    lo = ndimage.minimum_filter(values, size=3, mode="nearest")
-    hi = ndimage.maximum_filter(values, size=3, mode="nearest")
     Z, Y, X = values.shape
     BZ, BY, BX = -(-Z // k), -(-Y // k), -(-X // k)
     pad = ((0, BZ * k - Z), (0, BY * k - Y), (0, BX * k - X))
-    lo = np.pad(lo, pad, mode="edge").reshape(BZ, k, BY, k, BX, k)
-    hi = np.pad(hi, pad, mode="edge").reshape(BZ, k, BY, k, BX, k)
-    return lo.min(axis=(1, 3, 5)), hi.max(axis=(1, 3, 5))
+    blocks = np.pad(values, pad, mode="edge").reshape(BZ, k, BY, k, BX, k)
+    mn, mx = blocks.min(axis=(1, 3, 5)), blocks.max(axis=(1, 3, 5))
+    return (ndimage.minimum_filter(mn, size=3, mode="nearest"),
+            ndimage.maximum_filter(mx, size=3, mode="nearest"))
 
 
 def empty_blocks(grid: Grid, opts, lights=(), view=(0.0, 0.0, 1.0), k: int = BLOCK) -> np.ndarray:
@@ -63,7 +63,9 @@ def empty_blocks(grid: Grid, opts, lights=(), view=(0.0, 0.0, 1.0), k: int = BLO
         _, mx = _block_extrema(alpha, k)
         return mx <= 0.0
     mn, mx = _block_extrema(grid.data.astype(np.float64), k)
-    margin = 1e-6 * (np.abs(mx) + np.abs(mn) + 1.0)  # float32 interpolation rounding
+    # float32 interpolation of values in [mn, mx] stays within a few ulps of
+    # that range; a block of equal values (zeros, typically) interpolates exactly.
+    margin = 5e-7 * np.maximum(np.abs(mx), np.abs(mn))
     lo, hi = mn - margin, mx + margin
     out = np.zeros(mn.shape, bool)
     for idx in np.ndindex(mn.shape):

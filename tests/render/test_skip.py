@@ -39,8 +39,8 @@ def test_skipping_changes_no_bit(d):
 
 
 def test_physical_mode_skips_exact_zeros(rng):
-    data = np.zeros((32, 32, 32), np.float32)
-    data[10:20, 8:24, 12:16] = rng.uniform(0.5, 2, (10, 16, 4))
+    data = np.zeros((64, 64, 64), np.float32)
+    data[28:36, 24:40, 30:34] = rng.uniform(0.5, 2, (8, 16, 4))
     scene = mi.load_dict(grid_scene(data, env=[1, 1, 1], scale=3.0,
                                     integrator={"type": "raycast", "termination": 0.0}))
     full, n_full = _render(scene, False)
@@ -52,9 +52,11 @@ def test_block_extrema_include_the_border(rng):
     v = rng.uniform(0, 1, (10, 9, 17))
     mn, mx = _block_extrema(v, 4)
     assert mn.shape == (3, 3, 5)
-    # Block (1, 0, 2) spans voxels z 4..7, y 0..3, x 8..11, plus one on each side (clamped).
+    # Block (1, 0, 2) spans voxels z 4..7, y 0..3, x 8..11; with one voxel on
+    # each side (clamped) its samples read v[3:9, 0:5, 7:13]: the bounds must
+    # contain those values (they may be wider: neighbouring blocks count).
     sub = v[3:9, 0:5, 7:13]
-    assert mn[1, 0, 2] == sub.min() and mx[1, 0, 2] == sub.max()
+    assert mn[1, 0, 2] <= sub.min() and mx[1, 0, 2] >= sub.max()
 
 
 def test_blocks_are_conservative_for_the_window():
