@@ -92,25 +92,8 @@ def check_vol(path: str, memory: int | None = None) -> tuple[int, int, int, int]
 
 
 def read_vol(path: str) -> np.ndarray:
-    """Read a float32 ``.vol`` file into a (Z, Y, X, C) array, checking its size."""
-    if not os.path.isfile(path):
-        raise SceneError(f"volume file {path!r} does not exist")
-    size = os.path.getsize(path)
+    """Read a float32 ``.vol`` file into a (Z, Y, X, C) array, checked first (:func:`check_vol`)."""
+    x, y, z, c = check_vol(path)
     with open(path, "rb") as fh:
-        head = fh.read(HEADER.size)
-        if len(head) < HEADER.size:
-            raise SceneError(f"volume file {path!r} is truncated: {size} bytes, shorter than a header")
-        magic, version, enc, x, y, z, c, *_ = HEADER.unpack(head)
-        if magic != b"VOL" or version != 3:
-            raise SceneError(f"volume file {path!r} is not a Mitsuba .vol file (version 3)")
-        if enc != 1:
-            raise SceneError(f"volume file {path!r}: encoding {enc} is not supported (only 1 = float32)")
-        if min(x, y, z, c) <= 0:
-            raise SceneError(f"volume file {path!r}: header gives a size of {x}x{y}x{z}x{c}")
-        expected = HEADER.size + 4 * x * y * z * c
-        if size != expected:
-            raise SceneError(
-                f"volume file {path!r}: header says {x}x{y}x{z}x{c} float32 ({expected} bytes) "
-                f"but the file has {size} bytes"
-            )
+        fh.seek(HEADER.size)
         return np.frombuffer(fh.read(), dtype="<f4").reshape(z, y, x, c).copy()

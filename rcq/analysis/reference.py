@@ -31,8 +31,8 @@ from ..render.volume import Grid, trilinear_ref
 _G = 1.0 / np.sqrt(3.0)
 
 
-def optical_depth_exact(grid: Grid, o: np.ndarray, d: np.ndarray, maxt=np.inf) -> np.ndarray:
-    """tau = scale * integral of sigma_t along rays o + t d (N, 3), world units, float64."""
+def _local_interval(grid: Grid, o, d, maxt):
+    """Rays in the unit-cube frame and their [t0, t1] in the box (t0 = t1 on a miss)."""
     o = np.asarray(o, dtype=np.float64)
     d = np.asarray(d, dtype=np.float64)
     M = grid.to_local
@@ -40,8 +40,13 @@ def optical_depth_exact(grid: Grid, o: np.ndarray, d: np.ndarray, maxt=np.inf) -
     b = d @ M[:3, :3].T
     hit, tn, tf = unit_box_interval_ref(a, b)
     t0 = np.where(hit, np.maximum(tn, 0.0), 0.0)
-    t1 = np.where(hit, np.minimum(tf, maxt), 0.0)
-    t1 = np.maximum(t1, t0)
+    t1 = np.maximum(np.where(hit, np.minimum(tf, maxt), 0.0), t0)
+    return a, b, t0, t1
+
+
+def optical_depth_exact(grid: Grid, o: np.ndarray, d: np.ndarray, maxt=np.inf) -> np.ndarray:
+    """tau = scale * integral of sigma_t along rays o + t d (N, 3), world units, float64."""
+    a, b, t0, t1 = _local_interval(grid, o, d, maxt)
     breaks = [t0[:, None], t1[:, None]]
     for k, n in enumerate(grid.resolution):
         centres = (np.arange(n) + 0.5) / n
@@ -52,7 +57,7 @@ def optical_depth_exact(grid: Grid, o: np.ndarray, d: np.ndarray, maxt=np.inf) -
     t = np.sort(np.concatenate(breaks, axis=1), axis=1)
     length = np.diff(t, axis=1)
     mid = 0.5 * (t[:, 1:] + t[:, :-1])
-    tau = np.zeros(o.shape[0])
+    tau = np.zeros(a.shape[0])
     data = grid.data.astype(np.float64)
     for sign in (-1.0, 1.0):
         tg = mid + sign * _G * 0.5 * length
@@ -64,15 +69,8 @@ def optical_depth_exact(grid: Grid, o: np.ndarray, d: np.ndarray, maxt=np.inf) -
 
 def optical_depth_brute(grid: Grid, o, d, steps: int = 20000, maxt=np.inf) -> np.ndarray:
     """Midpoint rule with many steps: the brute-force check of the exact one."""
-    o = np.asarray(o, dtype=np.float64)
-    d = np.asarray(d, dtype=np.float64)
-    M = grid.to_local
-    a = o @ M[:3, :3].T + M[:3, 3]
-    b = d @ M[:3, :3].T
-    hit, tn, tf = unit_box_interval_ref(a, b)
-    t0 = np.where(hit, np.maximum(tn, 0.0), 0.0)
-    t1 = np.maximum(np.where(hit, np.minimum(tf, maxt), 0.0), t0)
-    tau = np.zeros(o.shape[0])
+    a, b, t0, t1 = _local_interval(grid, o, d, maxt)
+    tau = np.zeros(a.shape[0])
     dt = (t1 - t0) / steps
     data = grid.data.astype(np.float64)
     for s in range(0, steps, 1000):

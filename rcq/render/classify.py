@@ -128,6 +128,17 @@ def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view) -> mi.Tensor
     return mi.TensorXf(flat, shape=(Z, Y, X, 4))
 
 
+def classify_shade_ref(grid: Grid, opts: RaycastOptions, v, g, V, x, lights):
+    """float64: TF (1D, or 2D on the gradient magnitude per voxel length), then shading."""
+    if getattr(opts.tf, "needs_gradient", False):
+        rgb, alpha = opts.tf.eval_ref(v, np.linalg.norm(g, axis=-1) * grid.voxel_length)
+    else:
+        rgb, alpha = opts.tf.eval_ref(v)
+    if opts.shading == "phong":
+        rgb = blinn_phong_ref(rgb, g, V, x, lights, opts.phong)
+    return rgb, alpha
+
+
 def classify_voxels_ref(grid: Grid, opts: RaycastOptions, lights, view) -> np.ndarray:
     """float64 twin of :func:`classify_voxels`."""
     X, Y, Z = grid.resolution
@@ -136,12 +147,7 @@ def classify_voxels_ref(grid: Grid, opts: RaycastOptions, lights, view) -> np.nd
     x = u @ grid.to_world[:3, :3].T + grid.to_world[:3, 3]
     v = grid.data.astype(np.float64)
     g = gradient_ref(grid.data, u, grid.to_local[:3, :3]) if opts.needs_gradient else None
-    if getattr(opts.tf, "needs_gradient", False):
-        rgb, alpha = opts.tf.eval_ref(v, np.linalg.norm(g, axis=-1) * grid.voxel_length)
-    else:
-        rgb, alpha = opts.tf.eval_ref(v)
-    if opts.shading == "phong":
-        rgb = blinn_phong_ref(rgb, g, np.asarray(view, dtype=np.float64), x, lights, opts.phong)
+    rgb, alpha = classify_shade_ref(grid, opts, v, g, np.asarray(view, dtype=np.float64), x, lights)
     if opts.storage_bits:
         rgb, alpha = store_ref(rgb, alpha, opts.storage_bits, opts.alpha_encoding)
     if opts.interpolation == "goss":

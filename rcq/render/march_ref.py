@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..optics.shade import blinn_phong_ref, gradient_ref
-from .classify import classify_voxels_ref
+from ..optics.shade import gradient_ref
+from .classify import classify_shade_ref, classify_voxels_ref
 from .options import RaycastOptions
 from .volume import Grid, trilinear_ref
 
@@ -103,10 +103,4 @@ def _post_ref(grid: Grid, opts: RaycastOptions, p, x, V, lights):
     """float64 resample -> classify -> shade at unit-cube points p (world x)."""
     v = trilinear_ref(grid.data, p)
     g = gradient_ref(grid.data, p, grid.to_local[:3, :3]) if opts.needs_gradient else None
-    if getattr(opts.tf, "needs_gradient", False):
-        rgb, alpha = opts.tf.eval_ref(v, np.linalg.norm(g, axis=-1) * grid.voxel_length)
-    else:
-        rgb, alpha = opts.tf.eval_ref(v)
-    if opts.shading == "phong":
-        rgb = blinn_phong_ref(rgb, g, V, x, lights, opts.phong)
-    return rgb, alpha
+    return classify_shade_ref(grid, opts, v, g, V, x, lights)
