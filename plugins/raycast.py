@@ -103,6 +103,10 @@ the environment emitter is seen through the volume.
    - |bool|
    - Jump over 8^3-voxel blocks where no sample can have opacity; the image
      is bit for bit the same (Default: true)
+ * - data_format
+   - |string|
+   - ``float32`` or ``float16``: precision of the data texture; float16 halves
+     its memory and rounds values to 11 significant bits (Default: ``float32``)
  * - jitter
    - |bool|
    - Shift each pixel sample's samples by a random fraction of the step (from
@@ -143,7 +147,7 @@ KNOWN = {
     "shading", "ambient", "diffuse", "specular", "shininess",
     "compositing", "accumulation_bits", "rounding", "storage_bits", "alpha_encoding",
     "opacity_aov", "opacity_correction", "shadow_samples_per_voxel", "preintegration_table", "jitter",
-    "empty_space_skipping",
+    "empty_space_skipping", "data_format",
 }
 
 
@@ -229,6 +233,7 @@ def options_from_props(props) -> RaycastOptions:
         preintegration_table=props.get("preintegration_table", 0),
         jitter=props.get("jitter", False),
         empty_space_skipping=props.get("empty_space_skipping", True),
+        data_format=props.get("data_format", "float32"),
         compositing=props.get("compositing", "front_to_back"),
         accumulation_bits=props.get("accumulation_bits", 0),
         rounding=props.get("rounding", "nearest"),

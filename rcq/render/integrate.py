@@ -55,7 +55,7 @@ class VolumeRenderer:
         data_keys = [k for k in params.keys() if k.endswith("sigma_t.data")]
         key = (id(scene), tuple(params[k].array.index for k in data_keys))
         if self._grid is None or key != self._grid_key:
-            self._grid = find_grid(scene)
+            self._grid = find_grid(scene, self.options.data_format)
             self._grid_key = key
             g = self._grid
             if self.options.physical and float(g.data.min()) < 0.0:
@@ -74,6 +74,8 @@ class VolumeRenderer:
                         "scatters only those lights' light (not the environment's), so none is added",
                         stacklevel=2,
                     )
+        if self._grid.texture_format != self.options.data_format:
+            self._grid.make_texture(self.options.data_format)
         return self._grid
 
     def scattering(self, scene):

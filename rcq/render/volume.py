@@ -43,6 +43,7 @@ class Grid:
     texture: object = field(default=None, repr=False)
     _classified: dict = field(default_factory=dict, repr=False)
     skip_cache: dict = field(default_factory=dict, repr=False)
+    texture_format: str = "float32"
 
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -69,11 +70,19 @@ class Grid:
         """
         return float(self.voxel_size.min())
 
-    def make_texture(self):
-        tensor = mi.TensorXf(np.ascontiguousarray(self.data[..., None], dtype=np.float32))
-        self.texture = mi.Texture3f(
-            tensor, use_accel=False, filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp
-        )
+    def make_texture(self, data_format: str = "float32"):
+        """The lookup texture: ``float32`` (exact) or ``float16`` (half the
+        memory; values rounded to 11 significant bits, relative 4.9e-4)."""
+        kw = dict(use_accel=False, filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+        if data_format == "float16":
+            tensor = mi.TensorXf16(np.ascontiguousarray(self.data[..., None], dtype=np.float16))
+            self.texture = mi.Texture3f16(tensor, **kw)
+        else:
+            tensor = mi.TensorXf(np.ascontiguousarray(self.data[..., None], dtype=np.float32))
+            self.texture = mi.Texture3f(tensor, **kw)
+        self.texture_format = data_format
+        self._classified.clear()
+        self.skip_cache.clear()
         return self.texture
 
 
@@ -128,8 +137,8 @@ def volume_shapes(scene) -> list:
     return out
 
 
-def find_grid(scene) -> Grid:
-    """The scene's single heterogeneous-medium grid, checked."""
+def find_grid(scene, data_format: str = "float32") -> Grid:
+    """The scene's single heterogeneous-medium grid, checked, with its texture."""
     shapes = volume_shapes(scene)
     if not shapes:
         raise SceneError(
@@ -182,8 +191,8 @@ def find_grid(scene) -> Grid:
         phase_g=phase_g,
         phase_name=phase_name,
     )
-    grid.make_texture()
     _check_against_mitsuba(grid, med)
+    grid.make_texture(data_format)
     return grid
 
 
@@ -197,7 +206,7 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> No
     _, _, sigma_t = medium.get_scattering_coefficients(mei)
     theirs = np.array(sigma_t)
     theirs = theirs[0] if theirs.ndim == 2 else theirs
-    ours = np.array(grid.texture.eval(mi.Point3f(u[:, 0], u[:, 1], u[:, 2]))[0]) * grid.scale
+    ours = trilinear_ref(grid.data, u) * grid.scale  # the float64 twin: no texture needed yet
     tol = 2e-3 * float(np.abs(grid.data).max()) * abs(grid.scale) + 1e-6
     err = float(np.abs(ours - theirs).max())
     if err > tol:

@@ -100,3 +100,18 @@ def test_512_cubed_grid(rng):
     rc, ex = _pair(d, spp=1, f=2.0)
     # At f = 2 on a smooth 512^3 field the midpoint rule is already exact to 1e-5.
     assert np.abs(rc - ex).max() < 1e-4
+
+
+@pytest.mark.parametrize("order", ["post", "pre", "preintegrated"])
+def test_float16_data_texture(rng, order):
+    # float16 rounds the data to 11 significant bits (relative 4.9e-4): on a
+    # smooth TF the image moves by about that much, never more than 1e-2.
+    data = _smooth((16, 16, 16), rng) / 2.2
+    integ = {"type": "raycast", "order": order, "samples_per_voxel": 2.0, "tf": "linear",
+             "tf_points": "0 0 0 0 0; 0.5 1 0.5 0.2 0.3; 1 1 1 1 0.8"}
+    scene = mi.load_dict(grid_scene(data, integrator=integ, env=BG, sensor=_persp((2, 2, 3), (0, 0, 0))))
+    full = np.array(mi.render(scene, spp=1, seed=1))
+    scene.integrator().set_options(data_format="float16")
+    half = np.array(mi.render(scene, spp=1, seed=1))
+    assert scene.integrator().renderer.grid(scene).texture_format == "float16"
+    assert 0 < np.abs(full - half).max() < 1e-2

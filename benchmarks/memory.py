@@ -1,0 +1,63 @@
+"""Peak memory of a 512^3 grid in every order, float32 and float16 data textures.
+
+Each configuration runs in a fresh process (so that peaks do not mix) and
+reports its peak resident set size (``ru_maxrss``) after loading the scene
+and rendering one 256^2 frame.
+
+    python benchmarks/memory.py [--n 512] [--json results-memory.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+
+from common import git_rev, machine
+
+CHILD = r"""
+import resource, sys, time
+sys.path.insert(0, {here!r})
+import rcq, drjit as dr, mitsuba as mi
+rcq.set_variant("llvm_ad_rgb")
+from common import BENCH_TF, sphere_density, volume_scene
+data = sphere_density({n})
+integ = {{"type": "raycast", "samples_per_voxel": 1.0, "tf": "linear", "tf_points": BENCH_TF,
+          "order": {order!r}, "data_format": {fmt!r}}}
+scene = mi.load_dict(volume_scene(data, res=256, integrator=integ))
+del data
+t0 = time.perf_counter()
+img = mi.render(scene, spp=1); dr.eval(img); dr.sync_thread()
+print(time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+"""
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, default=512)
+    ap.add_argument("--json", default="results-memory.json")
+    args = ap.parse_args(argv)
+    import os
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    rows = []
+    for order in ("post", "pre", "preintegrated"):
+        for fmt in ("float32", "float16"):
+            code = CHILD.format(here=here, n=args.n, order=order, fmt=fmt)
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1200)
+            if out.returncode != 0:
+                print(order, fmt, "FAILED", out.stderr[-500:])
+                continue
+            sec, peak = (float(v) for v in out.stdout.split()[-2:])
+            rows.append({"order": order, "data_format": fmt, "first_frame_s": sec, "peak_gib": peak / 2**30})
+            print(f"{args.n}^3 {order:14s} {fmt}: first frame {sec:.2f} s, peak RSS {peak / 2**30:.2f} GiB")
+    with open(args.json, "w") as fh:
+        json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "n": args.n,
+                   "rows": rows}, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
