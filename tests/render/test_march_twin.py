@@ -114,6 +114,12 @@ def test_march_matches_twin(rng, mode, order, interpolation, shading):
                 # larger than elsewhere: so the bound is 2e-5 plus twice that.
                 gap = _interval_gap(grid, o, d)
                 bound = c_max * (2e-5 + 2.0 * sigma_max * gap)
+                if shading == "phong":
+                    # A shaded colour follows the normal, and the specular term its
+                    # shininess-th power: the float32 position error (~1e-6 world at
+                    # distance 3) moves the normal by (curvature / |g|) * 1e-6, up to
+                    # ~1e-5 on these random grids, and the colour by s times that.
+                    bound = bound + c_max * opts.phong.shininess * 3e-5
                 assert np.all(err <= bound), np.max(err - bound)
                 assert np.quantile(err, 0.99) < 1e-5 * c_max
 
