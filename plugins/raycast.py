@@ -105,8 +105,9 @@ the environment emitter is seen through the volume.
      is bit for bit the same (Default: true)
  * - data_format
    - |string|
-   - ``float32`` or ``float16``: precision of the data texture; float16 halves
-     its memory and rounds values to 11 significant bits (Default: ``float32``)
+   - ``float32``, ``float16`` or ``uint8``: storage of the data grid; float16
+     halves its memory and rounds values to 11 significant bits, uint8
+     quarters it with 256 levels over the data's range (Default: ``float32``)
  * - jitter
    - |bool|
    - Shift each pixel sample's samples by a random fraction of the step (from

@@ -83,20 +83,29 @@ class Light:
         return delta / np.sqrt(r2), E / r2
 
 
-def gradient(tex, p, resolution, A):
+def gradient(tex, p, resolution, A, with_value: bool = False):
     """World-space gradient of the texture's first channel at unit-cube points p.
 
     ``resolution`` is (X, Y, Z); ``A`` the 3x3 world-to-unit-cube matrix
-    (rows), as nested Python floats.
+    (rows), as nested Python floats. A lookup with ``eval_gradient``
+    (:class:`rcq.render.lookup.DataLookup`) gives value and differences from
+    one shared stencil; any other texture is looked up six times. With
+    ``with_value``: ``(value, gradient)``.
     """
-    du = []
-    for k in range(3):
-        off = [0.0, 0.0, 0.0]
-        off[k] = 1.0 / resolution[k]
-        e = mi.Vector3f(*off)
-        du.append((tex.eval(p + e)[0] - tex.eval(p - e)[0]) * (0.5 * resolution[k]))
+    if hasattr(tex, "eval_gradient"):
+        v, du = tex.eval_gradient(p)
+    else:
+        v, du = None, []
+        for k in range(3):
+            off = [0.0, 0.0, 0.0]
+            off[k] = 1.0 / resolution[k]
+            e = mi.Vector3f(*off)
+            du.append((tex.eval(p + e)[0] - tex.eval(p - e)[0]) * (0.5 * resolution[k]))
+        if with_value:
+            v = tex.eval(p)[0]
     # grad_x = A^T grad_u
-    return mi.Vector3f(*(sum(A[k][j] * du[k] for k in range(3)) for j in range(3)))
+    g = mi.Vector3f(*(sum(A[k][j] * du[k] for k in range(3)) for j in range(3)))
+    return (v, g) if with_value else g
 
 
 def gradient_ref(data, u, A):

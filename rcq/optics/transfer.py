@@ -101,6 +101,14 @@ class LinearTF:
         ends = np.interp([lo, hi], x, a)
         return float(max(inside.max(initial=0.0), ends.max()))
 
+    def max_alpha_over(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """:meth:`max_alpha_in` for arrays of intervals (element-wise)."""
+        x, a = self.points[:, 0], self.points[:, 4]
+        out = np.maximum(np.interp(lo, x, a), np.interp(hi, x, a))
+        for xk, ak in zip(x, a, strict=True):
+            out = np.where((lo <= xk) & (xk <= hi), np.maximum(out, ak), out)
+        return out
+
     # -- kernel ------------------------------------------------------------
     def eval(self, v):
         """Dr.Jit: colour (``mi.Color3f``) and opacity (``mi.Float``) at ``v``."""
@@ -178,6 +186,9 @@ class WindowTF:
     def max_alpha_in(self, lo: float, hi: float) -> float:
         return self.alpha if (hi >= self.lo and lo <= self.hi) else 0.0
 
+    def max_alpha_over(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        return np.where((hi >= self.lo) & (lo <= self.hi), self.alpha, 0.0)
+
     def eval(self, v):
         op = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731
         inside = (v >= op(self.lo)) & (v <= op(self.hi))
@@ -231,6 +242,9 @@ class LevoyTF:
 
     def max_alpha_in(self, lo: float, hi: float) -> float:
         return self.alpha  # depends on the gradient too: conservatively the maximum
+
+    def max_alpha_over(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        return np.full(np.shape(lo), self.alpha)
 
     def eval(self, v, gmag):
         op = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731

@@ -50,8 +50,10 @@ def post_classifier(grid: Grid, opts: RaycastOptions, lights, V):
     need_g = opts.needs_gradient
 
     def classify(p, x):
-        v = tex.eval(p)[0]
-        g = gradient(tex, p, res, A) if need_g else None
+        if need_g:
+            v, g = gradient(tex, p, res, A, with_value=True)
+        else:
+            v, g = tex.eval(p)[0], None
         color, alpha = _classify_value(opts.tf, v, g, h)
         return _shade(opts, color, g, V, x, lights), alpha
 
@@ -111,8 +113,10 @@ def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view) -> mi.Tensor
     """(Z, Y, X, 4) RGBA of every voxel (opacity-weighted colour for Goss)."""
     u, x = _voxel_points(grid)
     tex = grid.texture
-    v = tex.eval(u)[0]
-    g = gradient(tex, u, grid.resolution, _matrix3(grid)) if opts.needs_gradient else None
+    if opts.needs_gradient:
+        v, g = gradient(tex, u, grid.resolution, _matrix3(grid), with_value=True)
+    else:
+        v, g = tex.eval(u)[0], None
     color, alpha = _classify_value(opts.tf, v, g, grid.voxel_length)
     V = mi.Vector3f(*view)
     color = _shade(opts, color, g, V, x, lights)
@@ -145,8 +149,8 @@ def classify_voxels_ref(grid: Grid, opts: RaycastOptions, lights, view) -> np.nd
     k, j, i = np.meshgrid(np.arange(Z), np.arange(Y), np.arange(X), indexing="ij")
     u = np.stack([(i + 0.5) / X, (j + 0.5) / Y, (k + 0.5) / Z], axis=-1)
     x = u @ grid.to_world[:3, :3].T + grid.to_world[:3, 3]
-    v = grid.data.astype(np.float64)
-    g = gradient_ref(grid.data, u, grid.to_local[:3, :3]) if opts.needs_gradient else None
+    v = grid.stored_data().astype(np.float64)
+    g = gradient_ref(grid.stored_data(), u, grid.to_local[:3, :3]) if opts.needs_gradient else None
     rgb, alpha = classify_shade_ref(grid, opts, v, g, np.asarray(view, dtype=np.float64), x, lights)
     if opts.storage_bits:
         rgb, alpha = store_ref(rgb, alpha, opts.storage_bits, opts.alpha_encoding)

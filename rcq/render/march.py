@@ -92,6 +92,7 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
 
     h = grid.voxel_length
     dt = dr.opaque(mi.Float, h / opts.samples_per_voxel)
+    inv_dt = dr.opaque(mi.Float, opts.samples_per_voxel / h)
     # Without opacity correction every sample weighs as a whole voxel length.
     corrected = opts.opacity_correction
     inv_h = dr.opaque(mi.Float, 1.0 / h)
@@ -123,6 +124,8 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
         skipper = skipper_for(grid, opts, lights, view, grid.skip_cache)
         if skipper.fraction == 0.0:
             skipper = None  # nothing to skip: keep the kernel free of the lookups
+
+    skip_step = None if skipper is None else skipper.for_ray(a, b, leaving=not reverse)
 
     # Pre-integration reads the data at segment ends; the end shared with the
     # previous segment is carried (the front end front to back, the back end
@@ -160,14 +163,19 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
         if skipper is not None:
             # In an empty block: go on at the first segment whose sample lies
             # beyond the block (every sample before it adds exactly nothing).
-            blk = skipper.block(p)
-            empty = skipper.empty(blk)
-            t_cross = skipper.crossing(blk, a, b, leaving=not reverse)
+            # x: the block's exit in units of segments, from the first
+            # segment's start. Rounding may misplace it by ~1e-7 x; it is
+            # moved back (forwards: towards the current sample) by more than
+            # that, so no segment past the exit is ever jumped over. At worst
+            # one more sample lands in the empty block and jumps again.
+            empty, t_cross = skip_step(p)
+            x = (t_cross - t0 + offset) * inv_dt
+            margin = dr.fma(dr.abs(x), 1e-6, 0.01)
             if reverse:
-                j_next = dr.minimum(dr.floor((t_cross - t0 + offset) / dt - 0.5), j - 1.0)
+                j_next = dr.minimum(dr.floor(x - 0.5 + margin), j - 1.0)
                 i_next = n - 1.0 - j_next
             else:
-                i_next = dr.maximum(dr.ceil((t_cross - t0 + offset) / dt - 0.5), j + 1.0)
+                i_next = dr.maximum(dr.ceil(x - 0.5 - margin), j + 1.0)
             i = dr.select(empty & dr.isfinite(t_cross), dr.maximum(i_next, i + 1.0), i + 1.0)
         else:
             i += 1.0

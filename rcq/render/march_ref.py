@@ -40,7 +40,7 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
         o, d: (N, 3) world-space ray origins and unit directions.
         lights, view: as for :func:`rcq.render.march.march`.
     """
-    data, to_local, voxel_length, scale = grid.data, grid.to_local, grid.voxel_length, grid.scale
+    data, to_local, voxel_length, scale = grid.stored_data(), grid.to_local, grid.voxel_length, grid.scale
     o = np.asarray(o, dtype=np.float64)
     d = np.asarray(d, dtype=np.float64)
     M = np.asarray(to_local, dtype=np.float64)
@@ -101,6 +101,7 @@ def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str):
 
 def _post_ref(grid: Grid, opts: RaycastOptions, p, x, V, lights):
     """float64 resample -> classify -> shade at unit-cube points p (world x)."""
-    v = trilinear_ref(grid.data, p)
-    g = gradient_ref(grid.data, p, grid.to_local[:3, :3]) if opts.needs_gradient else None
+    data = grid.stored_data()
+    v = trilinear_ref(data, p)
+    g = gradient_ref(data, p, grid.to_local[:3, :3]) if opts.needs_gradient else None
     return classify_shade_ref(grid, opts, v, g, V, x, lights)

@@ -90,9 +90,10 @@ class RaycastOptions:
             table (``order="preintegrated"``), 16 to 4096, or 0 (auto: a
             power of two with 12 entries across the TF's narrowest feature,
             256 to 4096; see :func:`rcq.render.preintegrate.auto_resolution`).
-        data_format: ``"float32"`` or ``"float16"``: the data texture's
-            precision (float16 halves its memory, rounding values to 11
-            significant bits).
+        data_format: ``"float32"``, ``"float16"`` or ``"uint8"``: how the
+            data grid is stored (float16 halves its memory, rounding values
+            to 11 significant bits; uint8 quarters it, with 256 levels over
+            the data's range; see :mod:`rcq.render.lookup`).
         empty_space_skipping: jump over blocks of 8^3 voxels where no sample
             can have opacity (exactly the same image; not for
             ``preintegrated``).
@@ -182,7 +183,7 @@ class RaycastOptions:
         object.__setattr__(self, "preintegration_table",
                            0 if self.preintegration_table == 0 else
                            _integer("preintegration_table", self.preintegration_table, 16, 4096))
-        _choice("data_format", self.data_format, ("float32", "float16"))
+        _choice("data_format", self.data_format, ("float32", "float16", "uint8"))
         if not isinstance(self.empty_space_skipping, bool):
             raise OptionError("raycast: 'empty_space_skipping' must be true or false")
         if not isinstance(self.jitter, bool):

@@ -4,8 +4,8 @@ The grid is cut into blocks of k^3 voxels (k = 8). A block is *empty* when no
 point inside it can have a nonzero opacity: the trilinear interpolant at a
 point of block b reads the voxels of b and one voxel beyond it on every
 side, and lies between their minimum and maximum (widened by float32
-rounding). Those are bounded by the extrema of b and its 26 neighbouring
-blocks (conservative, and cheap to compute), so the block is empty when
+rounding). Those extrema are computed exactly, axis by axis
+(:func:`_block_extrema`), so the block is empty when
 
 * post: the TF's largest opacity over that value range is 0;
 * pre: the largest pre-classified opacity over those voxels is 0;
@@ -33,48 +33,64 @@ BLOCK = 8
 
 
 def _block_extrema(values: np.ndarray, k: int):
-    """Per-block bounds on the values within each block plus one voxel around it.
+    """Per-block (min, max) of the values within each block plus one voxel around it.
 
-    The exact extrema of each block (a reshape), then the extrema over the
-    block and its 26 neighbours: a superset of the one-voxel border, so the
-    bounds are conservative, and cheap (no filter over the full grid).
+    Block b along an axis of length L holds voxels [bk, bk + k); its samples
+    lie at voxel coordinates x in [bk - 1/2, bk + k - 1/2), whose trilinear
+    lookups read voxels floor(x) and floor(x) + 1, clamped: [bk - 1, bk + k].
+    The box of those voxels is a product of intervals, so its extrema are
+    taken axis by axis: the block's own extrema (``reduceat``, which also
+    handles a ragged last block) and the two voxels beyond its ends. Each
+    pass shrinks the array k times, and no copy of the full grid is made.
     """
-    from scipy import ndimage
+    mn, mx = values, values
+    for axis in (2, 1, 0):
+        L = values.shape[axis]
+        starts = np.arange(0, L, k)
+        lo_idx = np.clip(starts - 1, 0, L - 1)
+        hi_idx = np.clip(np.minimum(starts + k, L), 0, L - 1)
+        mn = np.minimum(np.minimum.reduceat(mn, starts, axis=axis),
+                        np.minimum(mn.take(lo_idx, axis=axis), mn.take(hi_idx, axis=axis)))
+        mx = np.maximum(np.maximum.reduceat(mx, starts, axis=axis),
+                        np.maximum(mx.take(lo_idx, axis=axis), mx.take(hi_idx, axis=axis)))
+    return mn, mx
 
-    Z, Y, X = values.shape
-    BZ, BY, BX = -(-Z // k), -(-Y // k), -(-X // k)
-    pad = ((0, BZ * k - Z), (0, BY * k - Y), (0, BX * k - X))
-    blocks = np.pad(values, pad, mode="edge").reshape(BZ, k, BY, k, BX, k)
-    mn, mx = blocks.min(axis=(1, 3, 5)), blocks.max(axis=(1, 3, 5))
-    return (ndimage.minimum_filter(mn, size=3, mode="nearest"),
-            ndimage.maximum_filter(mx, size=3, mode="nearest"))
+
+def _alpha_channel(tex) -> np.ndarray:
+    """The opacity channel of a 4-channel texture, as (Z, Y, X) float32 (no RGBA copy on the host)."""
+    tensor = tex.tensor()
+    Z, Y, X, _ = tensor.shape
+    alpha = dr.gather(mi.Float, tensor.array, dr.arange(mi.UInt32, X * Y * Z) * 4 + 3)
+    return np.array(alpha, dtype=np.float32).reshape(Z, Y, X)
 
 
 def empty_blocks(grid: Grid, opts, lights=(), view=(0.0, 0.0, 1.0), k: int = BLOCK) -> np.ndarray:
     """(BZ, BY, BX) bool: blocks where every sample has zero opacity."""
+    # Rounding to the stored format (float16, uint8) is monotone: a block's
+    # stored extrema are the stored values of its extrema.
+    stored = grid.texture.stored if grid.texture is not None else (lambda v: np.asarray(v, np.float64))
     if opts.tf is None:
-        _, mx = _block_extrema(grid.data.astype(np.float64), k)
-        return mx * grid.scale <= 0.0
+        _, mx = _block_extrema(grid.data, k)
+        return stored(mx) * grid.scale <= 0.0
     if opts.order == "pre":
         from .classify import classified_texture
 
-        tex = classified_texture(grid, opts, lights, view)
-        alpha = np.array(tex.tensor(), dtype=np.float64)[..., 3]
-        _, mx = _block_extrema(alpha, k)
+        _, mx = _block_extrema(_alpha_channel(classified_texture(grid, opts, lights, view)), k)
         return mx <= 0.0
-    mn, mx = _block_extrema(grid.data.astype(np.float64), k)
+    mn, mx = (stored(m) for m in _block_extrema(grid.data, k))
     # float32 interpolation of values in [mn, mx] stays within a few ulps of
     # that range; a block of equal values (zeros, typically) interpolates exactly.
     margin = 5e-7 * np.maximum(np.abs(mx), np.abs(mn))
-    lo, hi = mn - margin, mx + margin
-    out = np.zeros(mn.shape, bool)
-    for idx in np.ndindex(mn.shape):
-        out[idx] = opts.tf.max_alpha_in(float(lo[idx]), float(hi[idx])) <= 0.0
-    return out
+    return opts.tf.max_alpha_over(mn - margin, mx + margin) <= 0.0
 
 
 class Skipper:
-    """Block lookup and block exit/entry along rays, for the recorded march."""
+    """Block lookup and block exit (or, backwards, entry) along rays, for the recorded march.
+
+    :meth:`for_ray` does the per-ray work once, before the loop; the loop
+    body then costs a block index, one gather and three fused plane
+    distances per step.
+    """
 
     def __init__(self, empty: np.ndarray, resolution, k: int = BLOCK):
         self.k = k
@@ -83,31 +99,38 @@ class Skipper:
         self.flags = mi.Float(empty.astype(np.float32).ravel())
         self.fraction = float(empty.mean())
 
-    def block(self, p):
-        """Block indices (as floats) of unit-cube points p."""
-        return [dr.clip(dr.floor(p[i] * (self.res[i] / self.k)), 0.0, self.nb[i] - 1.0) for i in range(3)]
+    def for_ray(self, a, b, leaving: bool):
+        """A callable ``step(p) -> (empty, t)`` for the rays ``a + t b`` (unit-cube frame).
 
-    def empty(self, blk):
-        bx, by, bz = (mi.UInt32(v) for v in blk)
-        idx = (bz * self.nb[1] + by) * self.nb[0] + bx
-        return dr.gather(mi.Float, self.flags, idx) > 0.5
-
-    def crossing(self, blk, a, b, leaving: bool):
-        """t where the ray a + t b leaves (or, backwards, enters) block blk."""
-        t = mi.Float(dr.inf) if leaving else mi.Float(-dr.inf)
+        ``empty``: whether the block holding p is empty; ``t``: where the ray
+        leaves it (``leaving``) or, walking backwards, enters it.
+        """
+        k, nb, res = self.k, self.nb, self.res
+        flags = self.flags
+        per_axis = []
         for i in range(3):
-            lo = blk[i] * (self.k / self.res[i])
-            hi = dr.minimum((blk[i] + 1.0) * (self.k / self.res[i]), 1.0)
             flat = b[i] == 0.0
-            inv = dr.rcp(dr.select(flat, 1.0, b[i]))
-            t_lo, t_hi = (lo - a[i]) * inv, (hi - a[i]) * inv
-            if leaving:
-                t_i = dr.select(flat, dr.inf, dr.maximum(t_lo, t_hi))
-                t = dr.minimum(t, t_i)
-            else:
-                t_i = dr.select(flat, -dr.inf, dr.minimum(t_lo, t_hi))
-                t = dr.maximum(t, t_i)
-        return t
+            inv = dr.select(flat, 0.0, dr.rcp(dr.select(flat, 1.0, b[i])))
+            # The plane the ray crosses: the block's upper face when it moves
+            # towards +x_i (and leaves), else the lower one.
+            up = (b[i] > 0.0) if leaving else (b[i] < 0.0)
+            side = dr.select(up, 1.0, 0.0)
+            never = mi.Float(dr.inf if leaving else -dr.inf)
+            per_axis.append((flat, inv, side, never, k / res[i], res[i] / k, float(nb[i] - 1)))
+        reduce = dr.minimum if leaving else dr.maximum
+
+        def step(p):
+            blk = [dr.clip(dr.floor(p[i] * ax[5]), 0.0, ax[6]) for i, ax in enumerate(per_axis)]
+            bx, by, bz = (mi.UInt32(v) for v in blk)
+            empty = dr.gather(mi.Float, flags, (bz * nb[1] + by) * nb[0] + bx) > 0.5
+            t = None
+            for i, (flat, inv, side, never, size, _, _) in enumerate(per_axis):
+                plane = dr.minimum((blk[i] + side) * size, 1.0)
+                t_i = dr.select(flat, never, (plane - a[i]) * inv)
+                t = t_i if t is None else reduce(t, t_i)
+            return empty, t
+
+        return step
 
 
 def skipper_for(grid: Grid, opts, lights, view, cache: dict):

@@ -43,6 +43,7 @@ class Grid:
     texture: object = field(default=None, repr=False)
     _classified: dict = field(default_factory=dict, repr=False)
     skip_cache: dict = field(default_factory=dict, repr=False)
+    _stored: dict = field(default_factory=dict, repr=False)
     texture_format: str = "float32"
 
     @property
@@ -71,20 +72,30 @@ class Grid:
         return float(self.voxel_size.min())
 
     def make_texture(self, data_format: str = "float32"):
-        """The lookup texture: ``float32`` (exact) or ``float16`` (half the
-        memory; values rounded to 11 significant bits, relative 4.9e-4)."""
-        kw = dict(use_accel=False, filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
-        if data_format == "float16":
-            tensor = mi.TensorXf16(np.ascontiguousarray(self.data[..., None], dtype=np.float16))
-            self.texture = mi.Texture3f16(tensor, **kw)
-        else:
-            tensor = mi.TensorXf(np.ascontiguousarray(self.data[..., None], dtype=np.float32))
-            self.texture = mi.Texture3f(tensor, **kw)
+        """The data lookup (:class:`rcq.render.lookup.DataLookup`): ``float32``
+        (exact), ``float16`` (half the memory) or ``uint8`` (a quarter)."""
+        from .lookup import DataLookup
+
+        self.texture = None  # free the old storage before the new one is made
+        try:
+            self.texture = DataLookup(self.data, data_format)
+        except Exception:
+            self.texture_format = None  # nothing usable: the next render tries again (and says why)
+            raise
         self.texture_format = data_format
         self._classified.clear()
         self.skip_cache.clear()
         return self.texture
 
+    def stored_data(self) -> np.ndarray:
+        """The grid as the lookup stores it, which the float64 twins read: the
+        float32 data itself, or the float16 / uint8 values in float64."""
+        if self.texture is None or self.texture_format == "float32":
+            return self.data
+        if self.texture_format not in self._stored:
+            self._stored.clear()
+            self._stored[self.texture_format] = self.texture.stored_data(self.data)
+        return self._stored[self.texture_format]
 
     @property
     def classified(self) -> dict:
@@ -222,7 +233,7 @@ def trilinear_ref(data: np.ndarray, u: np.ndarray) -> np.ndarray:
     ``data`` is (Z, Y, X); ``u`` is (..., 3) unit-cube coordinates (x, y, z).
     Voxel centres at (i + 0.5)/N, clamped at the border.
     """
-    data = np.asarray(data, dtype=np.float64)
+    data = np.asarray(data)  # float32 or float64; the corners are read in float64 (no full-grid copy)
     Z, Y, X = data.shape
     u = np.asarray(u, dtype=np.float64)
     out_shape = u.shape[:-1]
@@ -245,5 +256,5 @@ def trilinear_ref(data: np.ndarray, u: np.ndarray) -> np.ndarray:
                 xi = np.minimum(idx[0] + dx, X - 1)
                 yi = np.minimum(idx[1] + dy, Y - 1)
                 zi = np.minimum(idx[2] + dz, Z - 1)
-                out += w * data[zi, yi, xi]
+                out += w * data[zi, yi, xi].astype(np.float64)
     return out.reshape(out_shape)

@@ -58,7 +58,13 @@ def test_grazing_edges_and_corners(rng, origin):
 @pytest.mark.parametrize("shape", [(1, 1, 1), (1, 7, 7), (7, 7, 1), (1, 1, 5)])
 def test_degenerate_grids(rng, shape):
     data = rng.uniform(0.2, 1.5, shape).astype(np.float32)
-    rc, ex = _pair(grid_scene(data, env=BG, sensor=_persp((0.4, 0.5, 3.5), (0, 0, 0), fov=45)))
+    # Midpoint rule against the exact integral: along a ray the interpolant
+    # is smooth within cells and kinks at voxel-centre planes, where a
+    # segment errs by at most dt^2/8 times the slope's jump (<= 2 * 1.3 / h_v
+    # per unit length for these values): 2.6 h_v / (8 f^2) per kink. With
+    # h_v = 2/7 and f = 16 that is 3.6e-4 per kink, and one seed in CI gave
+    # 1.2e-4 in radiance; f = 64 divides the bound by 16 (2.3e-5 per kink).
+    rc, ex = _pair(grid_scene(data, env=BG, sensor=_persp((0.4, 0.5, 3.5), (0, 0, 0), fov=45)), f=64.0)
     assert np.abs(rc - ex).max() < 1e-4
 
 

@@ -66,15 +66,16 @@ def test_unused_options_cost_nothing_in_the_kernel():
 
     none = _kernel(scene(**tf))
     phong = _kernel(scene(**tf, shading="phong"))
-    # A trilinear lookup is 8 gathers; shading adds 6 lookups (central
-    # differences) and none of them is there without it.
-    assert phong["gathers"] - none["gathers"] >= 6 * 8
-    assert none["gathers"] < 6 * 8
+    # A trilinear lookup is 8 gathers; shading reads the central differences'
+    # stencil: the cell's 8 voxels plus 8 beyond it on each side along each
+    # axis, 24 more gathers (rcq.render.lookup), none of them there without it.
+    assert phong["gathers"] - none["gathers"] >= 3 * 8
+    assert none["gathers"] < 3 * 8
     # A 2D TF (value x gradient magnitude) gets its gradient even unshaded:
     # gradients are computed whenever the TF or the shading needs them, so a
     # 2D TF "without gradients" cannot arise.
     levoy = _kernel(scene(tf="levoy", tf_iso=0.5))
-    assert levoy["gathers"] - none["gathers"] >= 6 * 8
+    assert levoy["gathers"] - none["gathers"] >= 3 * 8
     # Physical mode has no colour work; no environment, no background lookup.
     physical = _kernel(scene())
     assert physical["operation_count"] < none["operation_count"]

@@ -1,0 +1,184 @@
+r"""Trilinear lookup of the scene's data grid, by gathers, in three storage formats.
+
+The lookup reads the grid exactly as Mitsuba's ``gridvolume`` does (voxel
+centres at :math:`(i + 1/2)/N` in the unit cube, values clamped at the
+border), from a flat array padded with three layers of edge values on every
+side. The padding replaces per-corner index clamping: the unit-cube
+coordinate is clamped once per axis, and every corner of the cell (and of
+the central-difference stencil around it) is then a constant offset from one
+base index.
+
+Storage formats (``data_format``):
+
+* ``float32``: the values as they are, 4 bytes per voxel;
+* ``float16``: rounded to half precision (11 significant bits, relative
+  error :math:`\le 2^{-11} \approx 4.9\cdot10^{-4}`; magnitudes below
+  :math:`6\cdot10^{-5}` lose relative precision, below :math:`3\cdot10^{-8}`
+  become 0), 2 bytes per voxel;
+* ``uint8``: 256 levels over the data's range [lo, hi],
+  :math:`v = lo + k\,(hi - lo)/255`, error :math:`\le (hi - lo)/510`, 1 byte
+  per voxel. When lo = 0 (empty space is 0), 0 stays exactly 0.
+
+Both roundings are monotone, so a block's stored extrema are the stored
+values of its extrema (:meth:`DataLookup.stored`), which empty-space
+skipping relies on.
+
+Interpolation is nested ``lerp`` (x, then y, then z), :math:`a + t(b - a)`:
+a cell of equal values returns that value exactly, and any result lies
+within the range of its corners up to rounding.
+
+:meth:`DataLookup.eval_gradient` returns the value and the central
+differences :math:`(v(u + e_k/N_k) - v(u - e_k/N_k))\,N_k/2` of the
+interpolant (:func:`rcq.optics.shade.gradient`'s definition) from one
+4x4x4 stencil: shifting u by one voxel along axis k keeps the fractional
+weights and moves the cell by one, so the six shifted lookups share their
+corners with the central one: 32 gathers instead of 56.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..errors import OptionError
+
+DATA_FORMATS = ("float32", "float16", "uint8")
+PAD = 3
+
+
+def _lerp(a, b, t):
+    return dr.fma(t, b - a, a)
+
+
+class DataLookup:
+    """A (Z, Y, X) grid stored in ``data_format``, looked up at unit-cube points."""
+
+    def __init__(self, data: np.ndarray, data_format: str = "float32"):
+        if data_format not in DATA_FORMATS:
+            raise OptionError(f"raycast: 'data_format' must be one of {', '.join(DATA_FORMATS)} "
+                              f"(got {data_format!r})")
+        self.format = data_format
+        Z, Y, X = data.shape
+        self.res = (X, Y, Z)
+        self.lo, self.step = 0.0, 1.0
+        if data_format == "float16" and float(np.abs(data).max(initial=0.0)) > 65504.0:
+            raise OptionError(f"raycast: data_format='float16' holds magnitudes up to 65504; this grid reaches "
+                              f"{float(np.abs(data).max()):.6g} (use 'float32', or 'uint8' over its range)")
+        if data_format == "uint8":
+            lo, hi = float(data.min()), float(data.max())
+            self.lo, self.step = lo, (hi - lo) / 255.0 if hi > lo else 1.0
+        padded = np.pad(self._encode(data), PAD, mode="edge").ravel()
+        # 8- and 16-bit values are read as the 32-bit words that hold them:
+        # CPUs have no 8- or 16-bit gather, and LLVM would split those into
+        # one load per lane.
+        per_word = 4 // padded.itemsize
+        words = np.zeros(-(-padded.size // per_word) * per_word, dtype=padded.dtype)
+        words[:padded.size] = padded
+        del padded
+        self.array = mi.Float(words) if per_word == 1 else mi.UInt32(words.view(np.uint32))
+        del words
+        PX, PY = X + 2 * PAD, Y + 2 * PAD
+        self.strides = (1, PX, PX * PY)
+        self.nbytes = int(np.dtype(self._dtype).itemsize) * (X + 2 * PAD) * (Y + 2 * PAD) * (Z + 2 * PAD)
+
+    @property
+    def _dtype(self):
+        return {"float32": np.float32, "float16": np.float16, "uint8": np.uint8}[self.format]
+
+    def _encode(self, values: np.ndarray) -> np.ndarray:
+        if self.format == "uint8":
+            codes = np.rint((np.asarray(values, dtype=np.float64) - self.lo) / self.step)
+            return np.clip(codes, 0, 255).astype(np.uint8)
+        return np.asarray(values, dtype=self._dtype)
+
+    def stored(self, values: np.ndarray) -> np.ndarray:
+        """float64 NumPy: the values this storage returns for ``values`` (the twin's view)."""
+        enc = self._encode(values)
+        if self.format == "uint8":
+            return self.lo + enc.astype(np.float64) * self.step
+        return enc.astype(np.float64)
+
+    def stored_data(self, data: np.ndarray) -> np.ndarray:
+        """The whole grid as stored (float64), for float64 twins."""
+        return self.stored(data)
+
+    # -- kernel -------------------------------------------------------------
+    def _fetch(self, idx):
+        if self.format == "float32":
+            return dr.gather(mi.Float, self.array, idx)
+        if self.format == "uint8":
+            word = dr.gather(mi.UInt32, self.array, idx >> 2)
+            code = (word >> ((idx & 3) << 3)) & 0xFF
+            return dr.fma(mi.Float(code), self.step, self.lo)
+        word = dr.gather(mi.UInt32, self.array, idx >> 1)
+        bits = (word >> ((idx & 1) << 4)) & 0xFFFF
+        # IEEE half -> single by bits: a normal half (exponent e >= 1) moves
+        # its exponent from bias 15 to 127 and its 10 mantissa bits up by 13;
+        # a subnormal one is m 2^-24, exact in float32. (Inf and NaN cannot
+        # occur: larger magnitudes are refused when the grid is stored.)
+        normal = dr.reinterpret_array(mi.Float, ((bits & 0x7FFF) << 13) + (112 << 23))
+        sub = mi.Float(bits & 0x3FF) * (2.0 ** -24)
+        mag = dr.select((bits & 0x7C00) == 0, sub, normal)
+        return dr.select((bits & 0x8000) != 0, -mag, mag)
+
+    def _cell(self, p):
+        """Base index of the cell's (x0, y0, z0) corner and the weights (fx, fy, fz)."""
+        base, w = None, []
+        for i in range(3):
+            n = self.res[i]
+            # Clamping the coordinate to [-1, N] changes no lookup of the
+            # stencil: beyond it every value (and every value one voxel
+            # nearer) is the border's. The padding covers x0 - 1 >= -2 and
+            # x0 + 2 <= N + 2.
+            x = dr.clip(dr.fma(p[i], float(n), -0.5), -1.0, float(n))
+            x0 = dr.floor(x)
+            w.append(x - x0)
+            term = mi.UInt32(x0 + float(PAD)) * self.strides[i]
+            base = term if base is None else base + term
+        return base, w
+
+    def eval(self, p):
+        """``[v]`` at unit-cube points p (a list, as ``Texture3f.eval`` returns)."""
+        base, (fx, fy, fz) = self._cell(p)
+        _, sy, sz = self.strides
+        g = lambda off: self._fetch(base + off)  # noqa: E731
+        c00 = _lerp(g(0), g(1), fx)
+        c10 = _lerp(g(sy), g(sy + 1), fx)
+        c01 = _lerp(g(sz), g(sz + 1), fx)
+        c11 = _lerp(g(sz + sy), g(sz + sy + 1), fx)
+        return [_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)]
+
+    def eval_gradient(self, p):
+        """``(v, [dv/du_x, dv/du_y, dv/du_z])``: value and central differences in unit-cube units."""
+        base, w = self._cell(p)
+        S = self.strides
+        cache = {}
+
+        def at(ix, iy, iz):
+            key = (ix, iy, iz)
+            if key not in cache:
+                # A negative offset wraps modulo 2^32, as UInt32 addition does.
+                cache[key] = self._fetch(base + ((ix * S[0] + iy * S[1] + iz * S[2]) & 0xFFFFFFFF))
+            return cache[key]
+
+        def voxel(axis, i, j, k):
+            """Voxel at offset i along ``axis`` and (j, k) along the other two, in order."""
+            o = [0, 0, 0]
+            others = [a for a in range(3) if a != axis]
+            o[axis], o[others[0]], o[others[1]] = i, j, k
+            return at(*o)
+
+        value, du = None, []
+        for axis in range(3):
+            others = [a for a in range(3) if a != axis]
+            wj, wk = w[others[0]], w[others[1]]
+            # B[i]: the bilinear value of the slice at offset i along the axis.
+            B = {i: _lerp(_lerp(voxel(axis, i, 0, 0), voxel(axis, i, 1, 0), wj),
+                          _lerp(voxel(axis, i, 0, 1), voxel(axis, i, 1, 1), wj), wk) for i in (-1, 0, 1, 2)}
+            t = w[axis]
+            plus, minus = _lerp(B[1], B[2], t), _lerp(B[-1], B[0], t)
+            du.append((plus - minus) * (0.5 * self.res[axis]))
+            if axis == 0:
+                value = _lerp(B[0], B[1], t)
+        return value, du
