@@ -54,3 +54,60 @@ def run(data: np.ndarray, res: int, steps: int):
         frame()
         times.append(time.perf_counter() - t0)
     return float(np.median(times)), float(res * res * steps)
+
+
+@dr.syntax
+def _lookup_loop(lookup, o, d, steps: int, dt: float, nearest: bool):
+    acc = dr.zeros(mi.Float, dr.width(o))
+    i = mi.UInt32(0)
+    while i < steps:
+        p = o + d * ((mi.Float(i) + 0.5) * dt)
+        if dr.hint(nearest, mode="scalar"):
+            acc += lookup.nearest(p)
+        else:
+            acc += lookup.eval(p)[0]
+        i += 1
+    return acc
+
+
+class _Nearest:
+    """One gather per sample from rcq's padded layout: the floor of any march."""
+
+    def __init__(self, lookup):
+        self.lookup = lookup
+
+    def nearest(self, p):
+        base, _ = self.lookup._cell(p)
+        return dr.gather(mi.Float, self.lookup.array, base)
+
+
+def lookup_ceiling(data: np.ndarray, res: int, steps: int):
+    """Samples/s of loops that only look the data up (rcq's trilinear lookup; one gather).
+
+    Returns ``{"trilinear": M samples/s, "nearest": M samples/s}``: what a
+    march on this machine could reach if classifying and compositing were free.
+    """
+    import time
+
+    from rcq.render.lookup import DataLookup
+
+    lookup = DataLookup(data, "float32")
+    idx = dr.arange(mi.UInt32, res * res)
+    o = mi.Point3f((mi.Float(idx % res) + 0.5) / res, (mi.Float(idx // res) + 0.5) / res, 0.0)
+    d = mi.Vector3f(0.05, 0.03, 1.0)
+    out = {}
+    for name, nearest in (("trilinear", False), ("nearest", True)):
+        src = _Nearest(lookup) if nearest else lookup
+
+        def frame(src=src, nearest=nearest):
+            dr.eval(_lookup_loop(src, o, d, steps, 1.0 / steps, nearest))
+            dr.sync_thread()
+
+        frame()
+        times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            frame()
+            times.append(time.perf_counter() - t0)
+        out[name] = res * res * steps / float(np.median(times)) / 1e6
+    return out

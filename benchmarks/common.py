@@ -13,14 +13,22 @@ sys.path.insert(0, ROOT)
 
 
 def sphere_density(n: int = 256):
-    """A smooth sphere-like density in [0, 1] with gentle ripples (float32, n^3)."""
+    """A smooth sphere-like density in [0, 1] with gentle ripples (float32, n^3).
+
+    Filled one z-slab at a time, so that a 512^3 grid costs its own 512 MiB
+    and no full-size temporaries (the memory benchmark measures rcq, not this).
+    """
     import numpy as np
 
     c = (np.arange(n, dtype=np.float32) + 0.5) / n - 0.5
-    z, y, x = np.meshgrid(c, c, c, indexing="ij", sparse=True)
-    r = np.sqrt(x * x + y * y + z * z)
-    ripple = 0.08 * np.sin(40 * x) * np.sin(40 * y) * np.sin(40 * z)
-    return np.clip(1.0 - (r / 0.42) ** 2 + ripple, 0.0, 1.0).astype(np.float32)
+    y, x = np.meshgrid(c, c, indexing="ij", sparse=True)
+    r2_xy = x * x + y * y
+    ripple_xy = 0.08 * np.sin(40 * x) * np.sin(40 * y)
+    out = np.empty((n, n, n), dtype=np.float32)
+    for k, z in enumerate(c):
+        r = np.sqrt(r2_xy + z * z)
+        out[k] = np.clip(1.0 - (r / 0.42) ** 2 + ripple_xy * np.sin(40 * z), 0.0, 1.0)
+    return out
 
 
 BENCH_TF = "0 0 0 0 0; 0.15 0.2 0.3 0.8 0.02; 0.5 0.9 0.6 0.3 0.1; 0.9 1 1 0.9 0.5; 1 1 1 1 0.7"

@@ -1,8 +1,9 @@
-"""Peak memory of a 512^3 grid in every order, float32 and float16 data textures.
+"""Peak memory of a 512^3 grid in every order and data format.
 
-Each configuration runs in a fresh process (so that peaks do not mix) and
-reports its peak resident set size (``ru_maxrss``) after loading the scene
-and rendering one 256^2 frame.
+Each configuration runs in a fresh process (so that peaks do not mix). It
+reports the resident set size once Mitsuba has loaded the scene (its own
+copy of the grid included) and the peak (``ru_maxrss``) after rcq's set-up
+and one 256^2 frame: the difference is what rcq adds.
 
     python benchmarks/memory.py [--n 512] [--json results-memory.json]
 """
@@ -28,9 +29,11 @@ integ = {{"type": "raycast", "samples_per_voxel": 1.0, "tf": "linear", "tf_point
           "order": {order!r}, "data_format": {fmt!r}}}
 scene = mi.load_dict(volume_scene(data, res=256, integrator=integ))
 del data
+import os
+loaded = int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 t0 = time.perf_counter()
 img = mi.render(scene, spp=1); dr.eval(img); dr.sync_thread()
-print(time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+print(time.perf_counter() - t0, loaded, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
 """
 
 
@@ -44,15 +47,17 @@ def main(argv=None) -> int:
     here = os.path.dirname(os.path.abspath(__file__))
     rows = []
     for order in ("post", "pre", "preintegrated"):
-        for fmt in ("float32", "float16"):
+        for fmt in ("float32", "float16", "uint8"):
             code = CHILD.format(here=here, n=args.n, order=order, fmt=fmt)
             out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1200)
             if out.returncode != 0:
                 print(order, fmt, "FAILED", out.stderr[-500:])
                 continue
-            sec, peak = (float(v) for v in out.stdout.split()[-2:])
-            rows.append({"order": order, "data_format": fmt, "first_frame_s": sec, "peak_gib": peak / 2**30})
-            print(f"{args.n}^3 {order:14s} {fmt}: first frame {sec:.2f} s, peak RSS {peak / 2**30:.2f} GiB")
+            sec, loaded, peak = (float(v) for v in out.stdout.split()[-3:])
+            rows.append({"order": order, "data_format": fmt, "first_frame_s": sec, "loaded_gib": loaded / 2**30,
+                         "peak_gib": peak / 2**30, "rcq_adds_gib": (peak - loaded) / 2**30})
+            print(f"{args.n}^3 {order:14s} {fmt}: first frame {sec:.2f} s, RSS after loading {loaded / 2**30:.2f} "
+                  f"GiB, peak {peak / 2**30:.2f} GiB (rcq adds {(peak - loaded) / 2**30:.2f} GiB)", flush=True)
     with open(args.json, "w") as fh:
         json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "n": args.n,
                    "rows": rows}, fh, indent=2)

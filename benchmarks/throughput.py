@@ -16,6 +16,7 @@ import json
 import statistics
 import time
 
+from baseline import lookup_ceiling
 from baseline import run as run_baseline
 from common import BENCH_TF, git_rev, machine, sphere_density, timed, volume_scene
 
@@ -61,6 +62,7 @@ def main(argv=None) -> int:
     per_frame = statistics.median(times)
     base_s, base_samples = run_baseline(sphere_density(128), args.res, 256)
     base_rate = base_samples / base_s / 1e6
+    ceiling = lookup_ceiling(sphere_density(args.n), args.res, 256)
     result = {
         "benchmark": "throughput",
         "date": time.strftime("%Y-%m-%d"),
@@ -84,13 +86,15 @@ def main(argv=None) -> int:
         "mean_image": float(np.mean(np.array(frame()))),
         "baseline_msamples_per_s": base_rate,
         "rate_vs_baseline": samples / per_frame / 1e6 / base_rate,
+        "lookup_only_msamples_per_s": ceiling,
     }
     print(f"{args.order}/{args.interpolation}/{args.shading}/{args.compositing}/{args.bits} bits, "
           f"{args.n}^3 grid, {args.res}^2 image, f={args.f}: "
           f"first frame {first:.3f} s (with compilation), "
           f"then {per_frame:.3f} s/frame, {samples / 1e6:.1f} M samples, "
           f"{result['msamples_per_s']:.0f} M samples/s; plain Dr.Jit march (128^3, 256 steps) "
-          f"{base_rate:.0f} M samples/s in the same run: ratio {result['rate_vs_baseline']:.2f}")
+          f"{base_rate:.0f} M samples/s in the same run: ratio {result['rate_vs_baseline']:.2f}; loops that only "
+          f"look the data up: trilinear {ceiling['trilinear']:.0f}, nearest {ceiling['nearest']:.0f} M samples/s")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(result, fh, indent=2)

@@ -73,11 +73,14 @@ class DataLookup:
         # CPUs have no 8- or 16-bit gather, and LLVM would split those into
         # one load per lane.
         per_word = 4 // padded.itemsize
-        words = np.zeros(-(-padded.size // per_word) * per_word, dtype=padded.dtype)
-        words[:padded.size] = padded
+        if per_word == 1:
+            self.array = mi.Float(padded)
+        else:
+            words = np.zeros(-(-padded.size // per_word) * per_word, dtype=padded.dtype)
+            words[:padded.size] = padded
+            self.array = mi.UInt32(words.view(np.uint32))
+            del words
         del padded
-        self.array = mi.Float(words) if per_word == 1 else mi.UInt32(words.view(np.uint32))
-        del words
         PX, PY = X + 2 * PAD, Y + 2 * PAD
         self.strides = (1, PX, PX * PY)
         self.nbytes = int(np.dtype(self._dtype).itemsize) * (X + 2 * PAD) * (Y + 2 * PAD) * (Z + 2 * PAD)
@@ -87,10 +90,16 @@ class DataLookup:
         return {"float32": np.float32, "float16": np.float16, "uint8": np.uint8}[self.format]
 
     def _encode(self, values: np.ndarray) -> np.ndarray:
-        if self.format == "uint8":
-            codes = np.rint((np.asarray(values, dtype=np.float64) - self.lo) / self.step)
-            return np.clip(codes, 0, 255).astype(np.uint8)
-        return np.asarray(values, dtype=self._dtype)
+        values = np.asarray(values)
+        if self.format != "uint8":
+            return values.astype(self._dtype)
+        out = np.empty(values.shape, dtype=np.uint8)
+        flat_in, flat_out = values.reshape(-1), out.reshape(-1)
+        chunk = 1 << 22  # in float64 pieces, not a float64 copy of the grid
+        for s in range(0, flat_in.size, chunk):
+            codes = np.rint((flat_in[s:s + chunk].astype(np.float64) - self.lo) / self.step)
+            flat_out[s:s + chunk] = np.clip(codes, 0, 255)
+        return out
 
     def stored(self, values: np.ndarray) -> np.ndarray:
         """float64 NumPy: the values this storage returns for ``values`` (the twin's view)."""

@@ -28,7 +28,7 @@ from .classify import make_classifier
 from .options import RaycastOptions
 from .preintegrate import table_for
 from .scatter import make_source
-from .skip import skipper_for
+from .skip import occupied_interval, skipper_for
 from .volume import Grid
 
 
@@ -125,14 +125,34 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
         if skipper.fraction == 0.0:
             skipper = None  # nothing to skip: keep the kernel free of the lookups
 
-    skip_step = None if skipper is None else skipper.for_ray(a, b, leaving=not reverse)
+    skip_step = None
+    # Segments to visit, j_lo <= j < j_hi (all of them without skipping).
+    j_lo, j_hi = mi.Float(0.0), n
+    if skipper is not None:
+        skip_step = skipper.for_ray(a, b, leaving=not reverse)
+        # Before the loop, a walk over the blocks (no samples) finds where
+        # each ray's first non-empty block begins and its last one ends:
+        # leading and trailing empty space, and rays that meet none, cost no
+        # samples. Segment j spans [t0 - offset + j dt, + dt]; those that end
+        # before t_first or start after t_last lie in empty blocks, with the
+        # same rounding margin as the jumps below.
+        t_first, t_last = occupied_interval(skipper, a, b, t0, t1, active)
+        x_first = (t_first - t0 + offset) * inv_dt
+        x_last = (t_last - t0 + offset) * inv_dt
+        j_lo = dr.select(t_first < dr.inf, dr.maximum(dr.floor(x_first - 1.0 - dr.fma(dr.abs(x_first), 1e-6, 0.01)),
+                                                      0.0), n)
+        j_hi = dr.select(t_first < dr.inf, dr.minimum(dr.floor(x_last + dr.fma(dr.abs(x_last), 1e-6, 0.01)) + 1.0,
+                                                      n), 0.0)
+        active &= j_lo < j_hi
 
     # Pre-integration reads the data at segment ends; the end shared with the
     # previous segment is carried (the front end front to back, the back end
     # back to front).
     v_carried = tex.eval(a + b * (t1 if reverse else t0))[0] if preintegrated else mi.Float(0.0)
 
-    i = mi.Float(0.0)
+    # i counts the visit order: j = i front to back, j = n - 1 - i back to front.
+    i = (n - j_hi) if reverse else mi.Float(j_lo)
+    i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
     while active:
         j = n - 1.0 - i if reverse else i  # segment index: back to front walks them in reverse
@@ -179,7 +199,7 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
             i = dr.select(empty & dr.isfinite(t_cross), dr.maximum(i_next, i + 1.0), i + 1.0)
         else:
             i += 1.0
-        active &= i < n
+        active &= i < i_end
         if stop:
             active &= comp.alive(acc)
     C, T = comp.finish(acc)

@@ -133,6 +133,38 @@ class Skipper:
         return step
 
 
+@dr.syntax
+def occupied_interval(skipper: "Skipper", a, b, t0, t1, active):
+    """``(t_first, t_last)``: where each ray enters its first non-empty block and leaves its last.
+
+    A walk over the blocks along ``a + t b`` for t in [t0, t1], no samples
+    taken; t_first = +inf where every block on the ray is empty. Each step
+    finds the block a little past the current t, nudged by a quarter of the
+    ray's shortest voxel crossing (for progress through edges and corners).
+    The nudge can step over a sliver of a block shorter than that, but it is
+    conservative: every point of the sliver lies within half a voxel of the
+    block found, and that block's bounds cover the trilinear stencils of all
+    points up to half a voxel outside it (:func:`_block_extrema`), so a
+    sliver next to an empty block holds no opacity.
+    """
+    step = skipper.for_ray(a, b, leaving=True)
+    res = skipper.res
+    crossings = dr.maximum(dr.maximum(dr.abs(b[0]) * res[0], dr.abs(b[1]) * res[1]), dr.abs(b[2]) * res[2])
+    nudge = 0.25 * dr.rcp(crossings)  # |b| > 0: at least one axis crosses voxels
+    t = mi.Float(t0)
+    first = dr.full(mi.Float, dr.inf, dr.width(t0))
+    last = dr.full(mi.Float, -dr.inf, dr.width(t0))
+    live = mi.Bool(active)
+    while live:
+        empty, t_exit = step(a + b * dr.minimum(t + nudge, t1))
+        t_exit = dr.maximum(t_exit, t + nudge)
+        first = dr.select(~empty & (first == dr.inf), t, first)
+        last = dr.select(~empty, dr.maximum(t_exit, last), last)
+        t = t_exit
+        live &= t < t1
+    return first, last
+
+
 def skipper_for(grid: Grid, opts, lights, view, cache: dict):
     key = json.dumps([None if opts.tf is None else opts.tf.to_json(), opts.order, opts.interpolation,
                       opts.shading, opts.storage_bits, opts.alpha_encoding, [repr(li) for li in lights],
