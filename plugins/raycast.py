@@ -101,8 +101,9 @@ the environment emitter is seen through the volume.
      entries across the TF's narrowest feature, 256 to 4096 (Default: 0)
  * - empty_space_skipping
    - |bool|
-   - Jump over 8^3-voxel blocks where no sample can have opacity; the image
-     is bit for bit the same (Default: true)
+   - Skip 8^3-voxel blocks where no sample can have opacity (a block walk
+     before the march, jumps within it); the image is bit for bit the same
+     (Default: true)
  * - data_format
    - |string|
    - ``float32``, ``float16`` or ``uint8``: storage of the data grid; float16

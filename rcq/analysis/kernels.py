@@ -16,7 +16,8 @@ def profile(fn) -> list[dict]:
 
     Each entry: ``operation_count`` (Dr.Jit's IR operations), ``gathers``
     (memory gathers in the generated IR: texture and table lookups),
-    ``calls`` (transcendental and other intrinsic calls), ``hash``.
+    ``int64_muls`` (64-bit integer multiplies: fixed-point compositing's
+    exact products), ``hash``.
     """
     dr.kernel_history()  # clear
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
@@ -31,6 +32,8 @@ def profile(fn) -> list[dict]:
         out.append({
             "operation_count": int(entry.get("operation_count", 0)),
             "gathers": len(re.findall(r"gather", ir)),
+            # 64-bit integer multiplies: the fixed-point buffer's exact products
+            "int64_muls": len(re.findall(r"= mul (?:nuw |nsw )*<\d+ x i64>", ir)),
             "hash": entry.get("hash"),
             "ir_chars": len(ir),
         })

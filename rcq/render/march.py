@@ -105,9 +105,10 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     # Only plain callables and Dr.Jit values may be read inside the loop:
     # dataclasses there would become (checked) loop state.
     classify = None if preintegrated else make_classifier(grid, opts, lights, view, V=-mi.Vector3f(d))
-    lookup = None
+    lookup = table = None
     if preintegrated:
-        lookup = table_for(grid, opts.tf, opts.samples_per_voxel, opts.preintegration_table, grid.classified).lookup
+        table = table_for(grid, opts.tf, opts.samples_per_voxel, opts.preintegration_table, grid.classified)
+        lookup = table.lookup
     source = None
     if classify is None and scatter is not None:
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
@@ -120,8 +121,8 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     stop = comp.alive(acc) is not None
 
     skipper = None
-    if opts.empty_space_skipping and not preintegrated:
-        skipper = skipper_for(grid, opts, lights, view, grid.skip_cache)
+    if opts.empty_space_skipping:
+        skipper = skipper_for(grid, opts, lights, view, grid.skip_cache, table)
         if skipper.fraction == 0.0:
             skipper = None  # nothing to skip: keep the kernel free of the lookups
 
@@ -129,7 +130,8 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     # Segments to visit, j_lo <= j < j_hi (all of them without skipping).
     j_lo, j_hi = mi.Float(0.0), n
     if skipper is not None:
-        skip_step = skipper.for_ray(a, b, leaving=not reverse)
+        # Pre-integrated segments carry their end value: no jumps in the loop.
+        skip_step = None if preintegrated else skipper.for_ray(a, b, leaving=not reverse)
         # Before the loop, a walk over the blocks (no samples) finds where
         # each ray's first non-empty block begins and its last one ends:
         # leading and trailing empty space, and rays that meet none, cost no
@@ -148,7 +150,15 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     # Pre-integration reads the data at segment ends; the end shared with the
     # previous segment is carried (the front end front to back, the back end
     # back to front).
-    v_carried = tex.eval(a + b * (t1 if reverse else t0))[0] if preintegrated else mi.Float(0.0)
+    # The first segment visited is j_lo front to back (its front end) or
+    # j_hi - 1 back to front (its back end).
+    v_carried = mi.Float(0.0)
+    if preintegrated:
+        if reverse:
+            t_start = dr.select(j_hi >= n, t1, dr.minimum(dr.fma(j_hi, dt, t0) - offset, t1))
+        else:
+            t_start = dr.maximum(dr.fma(j_lo, dt, t0) - offset, t0)
+        v_carried = tex.eval(a + b * t_start)[0]
 
     # i counts the visit order: j = i front to back, j = n - 1 - i back to front.
     i = (n - j_hi) if reverse else mi.Float(j_lo)
@@ -180,7 +190,7 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
                 color = source(dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))
         acc = comp.step(acc, tau, color)
         taken += 1.0
-        if skipper is not None:
+        if skip_step is not None:
             # In an empty block: go on at the first segment whose sample lies
             # beyond the block (every sample before it adds exactly nothing).
             # x: the block's exit in units of segments, from the first

@@ -94,9 +94,11 @@ class RaycastOptions:
             data grid is stored (float16 halves its memory, rounding values
             to 11 significant bits; uint8 quarters it, with 256 levels over
             the data's range; see :mod:`rcq.render.lookup`).
-        empty_space_skipping: jump over blocks of 8^3 voxels where no sample
-            can have opacity (exactly the same image; not for
-            ``preintegrated``).
+        empty_space_skipping: skip blocks of 8^3 voxels where no sample can
+            have opacity: a block walk before the march drops each ray's
+            leading and trailing empty space, and the march jumps over
+            empty blocks in between (exactly the same image; not for
+            ``preintegrated``; see :mod:`rcq.render.skip`).
         jitter: offset each pixel sample's first sample by a random fraction
             of the step (from the scene's sampler).
         shadow_samples_per_voxel: rate of the shadow march of single

@@ -15,8 +15,15 @@ A sample inside an empty block contributes exactly nothing (optical depth 0,
 so no colour and no change of T, also in fixed point), so skipping the
 segments whose samples lie in it changes no bit of the image: the march
 jumps from a sample in an empty block to the first segment whose sample lies
-beyond the block's exit. ``pre``-integrated segments span two samples and are
-not skipped. The block flags are rebuilt with the TF or the data.
+beyond the block's exit. The block flags are rebuilt with the TF or the data.
+
+Pre-integrated segments read the table at both ends, and the table's
+bilinear lookup may give opacity between two values where the TF has none,
+so a block is empty for ``preintegrated`` when its largest value lies below
+the table's zero corner: the largest k with a zero opacity in every entry
+(i, j <= k), less one entry for the interpolation (:func:`_zero_corner`).
+Only the block walk before the march is used there (no jumps within it,
+which would break the carried end value).
 """
 
 from __future__ import annotations
@@ -64,14 +71,40 @@ def _alpha_channel(tex) -> np.ndarray:
     return np.array(alpha, dtype=np.float32).reshape(Z, Y, X)
 
 
-def empty_blocks(grid: Grid, opts, lights=(), view=(0.0, 0.0, 1.0), k: int = BLOCK) -> np.ndarray:
-    """(BZ, BY, BX) bool: blocks where every sample has zero opacity."""
+def _zero_corner(table) -> float:
+    """The value below which every pre-integrated segment has zero opacity (-inf if none).
+
+    Entry (i, j) holds the segment from value lo + i step to lo + j step. A
+    lookup with both values <= lo + (k - 1) step reads entries i, j <= k
+    (bilinear: the cell and its upper neighbour); if all of those are 0, so
+    is the result. A thousandth of a step is kept for the coordinate's
+    float32 rounding.
+    """
+    tensor = table.texture.tensor()
+    n = tensor.shape[0]
+    alpha = np.array(dr.gather(mi.Float, tensor.array, dr.arange(mi.UInt32, n * n) * 4 + 3)).reshape(n, n)
+    corner = np.maximum.accumulate(np.maximum.accumulate(alpha, axis=0), axis=1).diagonal()
+    k = int(np.count_nonzero(corner == 0.0)) - 1  # corner is non-decreasing
+    if k < 1:
+        return -np.inf
+    step = (table.hi - table.lo) / (n - 1)
+    return table.lo + (k - 1 - 1e-3) * step
+
+
+def empty_blocks(grid: Grid, opts, lights=(), view=(0.0, 0.0, 1.0), k: int = BLOCK, table=None) -> np.ndarray:
+    """(BZ, BY, BX) bool: blocks where every sample has zero opacity.
+
+    ``table``: the pre-integration table, for ``order="preintegrated"``.
+    """
     # Rounding to the stored format (float16, uint8) is monotone: a block's
     # stored extrema are the stored values of its extrema.
     stored = grid.texture.stored if grid.texture is not None else (lambda v: np.asarray(v, np.float64))
     if opts.tf is None:
         _, mx = _block_extrema(grid.data, k)
         return stored(mx) * grid.scale <= 0.0
+    if opts.order == "preintegrated":
+        _, mx = _block_extrema(grid.data, k)
+        return stored(mx) <= _zero_corner(table)
     if opts.order == "pre":
         from .classify import classified_texture
 
@@ -165,11 +198,11 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active):
     return first, last
 
 
-def skipper_for(grid: Grid, opts, lights, view, cache: dict):
+def skipper_for(grid: Grid, opts, lights, view, cache: dict, table=None):
     key = json.dumps([None if opts.tf is None else opts.tf.to_json(), opts.order, opts.interpolation,
                       opts.shading, opts.storage_bits, opts.alpha_encoding, [repr(li) for li in lights],
-                      list(view), grid.scale])
+                      list(view), grid.scale, None if table is None else [table.n, id(table)]])
     if key not in cache:
         cache.clear()
-        cache[key] = Skipper(empty_blocks(grid, opts, lights, view), grid.resolution)
+        cache[key] = Skipper(empty_blocks(grid, opts, lights, view, table=table), grid.resolution)
     return cache[key]

@@ -81,6 +81,11 @@ def test_unused_options_cost_nothing_in_the_kernel():
     assert physical["operation_count"] < none["operation_count"]
     no_env = _kernel(scene(env=False, **tf))
     assert no_env["operation_count"] < none["operation_count"]
+    # Float accumulation has no quantization: the fixed-point buffer's exact
+    # products are 64-bit integer multiplies; the float kernel has only the
+    # sampler's (PCG32 steps its 64-bit state by a multiply).
+    fixed = _kernel(scene(**tf, accumulation_bits=16))
+    assert none["int64_muls"] <= 2 and fixed["int64_muls"] >= none["int64_muls"] + 10, (none, fixed)
 
 
 def test_shading_errors():

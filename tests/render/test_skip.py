@@ -27,6 +27,8 @@ def _render(scene, skip):
     {"order": "pre", "options": {"interpolation": "goss", "compositing": "back_to_front"}},
     {"order": "post", "options": {"accumulation_bits": 12}},
     {"order": "post", "options": {"jitter": True}},
+    {"order": "preintegrated"},
+    {"order": "preintegrated", "options": {"compositing": "back_to_front", "jitter": True}},
 ])
 def test_skipping_changes_no_bit(d):
     scene = load_scene(scene_path("iso.xml"), res="48", **{k: v for k, v in d.items() if k != "options"})
@@ -70,3 +72,24 @@ def test_blocks_are_conservative_for_the_window():
     assert not np.any(empty & touches)
     assert np.any(empty)
     assert RaycastOptions().empty_space_skipping  # on by default
+
+
+def test_preintegrated_zero_corner_is_tight_and_safe(rng):
+    from rcq.optics.transfer import LinearTF
+    from rcq.render.preintegrate import PreintegrationTable
+    from rcq.render.skip import _zero_corner
+
+    tf = LinearTF(np.array([[0, 0, 0, 0, 0], [0.3, 0, 0, 0, 0], [1, 1, 1, 1, 0.8]]))
+    table = PreintegrationTable(tf, 0.0, 1.0, 256, 0.5)
+    thr = _zero_corner(table)
+    step = 1.0 / 255
+    # Entries up to 0.3 hold no opacity: the corner ends one or two entries below it.
+    assert 0.3 - 3 * step < thr < 0.3
+    # Every segment with both ends below the threshold looks up exactly 0 ...
+    v = rng.uniform(0, thr, (2, 20000)).astype(np.float32)
+    v[:, :100] = np.float32(thr)
+    _, alpha = table.lookup(mi.Float(v[0]), mi.Float(v[1]))
+    assert np.all(np.array(alpha) == 0.0)
+    # ... and a segment reaching past 0.3 does not.
+    _, alpha = table.lookup(mi.Float(0.1), mi.Float(0.35))
+    assert float(alpha[0]) > 0.0
