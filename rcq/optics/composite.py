@@ -38,10 +38,16 @@ from .opacity import TAU_MAX, one_minus_exp
 
 
 def kahan_add(s, err, x):
-    """Compensated ``s + x``; returns the new ``(s, err)``."""
+    """Compensated ``s + x``; returns the new ``(s, err)``.
+
+    Adding exactly 0 changes nothing. (Plain Kahan would fold the pending
+    compensation into the sum there, moving it by up to an ulp, so a march
+    that skips empty space would not be bit for bit the one that samples it.)
+    """
     y = x - err
     t = s + y
-    return t, (t - s) - y
+    zero = x == 0.0
+    return dr.select(zero, s, t), dr.select(zero, err, (t - s) - y)
 
 
 @dataclass

@@ -126,26 +126,40 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
         if skipper.fraction == 0.0:
             skipper = None  # nothing to skip: keep the kernel free of the lookups
 
-    skip_step = None
-    # Segments to visit, j_lo <= j < j_hi (all of them without skipping).
+    # Segments to visit, j_lo <= j < j_hi (all of them without skipping),
+    # less a gap: the visit order i (j = i front to back, n - 1 - i back to
+    # front) jumps from gap_from to gap_to.
     j_lo, j_hi = mi.Float(0.0), n
+    gap_from = gap_to = None
     if skipper is not None:
-        # Pre-integrated segments carry their end value: no jumps in the loop.
-        skip_step = None if preintegrated else skipper.for_ray(a, b, leaving=not reverse)
         # Before the loop, a walk over the blocks (no samples) finds where
-        # each ray's first non-empty block begins and its last one ends:
-        # leading and trailing empty space, and rays that meet none, cost no
-        # samples. Segment j spans [t0 - offset + j dt, + dt]; those that end
-        # before t_first or start after t_last lie in empty blocks, with the
-        # same rounding margin as the jumps below.
-        t_first, t_last = occupied_interval(skipper, a, b, t0, t1, active)
-        x_first = (t_first - t0 + offset) * inv_dt
-        x_last = (t_last - t0 + offset) * inv_dt
-        j_lo = dr.select(t_first < dr.inf, dr.maximum(dr.floor(x_first - 1.0 - dr.fma(dr.abs(x_first), 1e-6, 0.01)),
-                                                      0.0), n)
-        j_hi = dr.select(t_first < dr.inf, dr.minimum(dr.floor(x_last + dr.fma(dr.abs(x_last), 1e-6, 0.01)) + 1.0,
-                                                      n), 0.0)
+        # each ray's first non-empty block begins, where its last one ends
+        # and its longest gap of empty blocks between: leading and trailing
+        # empty space, the gap, and rays that meet nothing cost no samples.
+        # Segment j spans [t0 - offset + j dt, + dt]; those wholly outside
+        # [t_first, t_last] or inside the gap lie in empty blocks. x: a time
+        # in units of segments; rounding may misplace it by ~1e-7 x, and the
+        # margin moves every bound by more than that towards visiting more.
+        t_first, t_last, g_start, g_end = occupied_interval(skipper, a, b, t0, t1, active)
+
+        def x_of(t):
+            x = (t - t0 + offset) * inv_dt
+            return x, dr.fma(dr.abs(x), 1e-6, 0.01)
+
+        x, m = x_of(t_first)
+        found = t_first < dr.inf
+        j_lo = dr.select(found, dr.maximum(dr.floor(x - 1.0 - m), 0.0), n)
+        x, m = x_of(t_last)
+        j_hi = dr.select(found, dr.minimum(dr.floor(x + m) + 1.0, n), 0.0)
         active &= j_lo < j_hi
+        if not preintegrated:  # pre-integrated segments carry their end value: no jumps
+            x, m = x_of(g_start)
+            k_from = dr.ceil(x + m)  # the first segment that starts in the gap
+            x, m = x_of(g_end)
+            k_to = dr.floor(x - m)  # segments below it end in the gap
+            valid = (g_start < dr.inf) & (k_to > k_from)
+            gap_from = dr.select(valid, (n - k_to) if reverse else k_from, -1.0)
+            gap_to = dr.select(valid, (n - k_from) if reverse else k_to, -1.0)
 
     # Pre-integration reads the data at segment ends; the end shared with the
     # previous segment is carried (the front end front to back, the back end
@@ -190,25 +204,9 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
                 color = source(dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))
         acc = comp.step(acc, tau, color)
         taken += 1.0
-        if skip_step is not None:
-            # In an empty block: go on at the first segment whose sample lies
-            # beyond the block (every sample before it adds exactly nothing).
-            # x: the block's exit in units of segments, from the first
-            # segment's start. Rounding may misplace it by ~1e-7 x; it is
-            # moved back (forwards: towards the current sample) by more than
-            # that, so no segment past the exit is ever jumped over. At worst
-            # one more sample lands in the empty block and jumps again.
-            empty, t_cross = skip_step(p)
-            x = (t_cross - t0 + offset) * inv_dt
-            margin = dr.fma(dr.abs(x), 1e-6, 0.01)
-            if reverse:
-                j_next = dr.minimum(dr.floor(x - 0.5 + margin), j - 1.0)
-                i_next = n - 1.0 - j_next
-            else:
-                i_next = dr.maximum(dr.ceil(x - 0.5 - margin), j + 1.0)
-            i = dr.select(empty & dr.isfinite(t_cross), dr.maximum(i_next, i + 1.0), i + 1.0)
-        else:
-            i += 1.0
+        i += 1.0
+        if gap_from is not None:
+            i = dr.select(i == gap_from, gap_to, i)
         active &= i < i_end
         if stop:
             active &= comp.alive(acc)

@@ -12,18 +12,24 @@ rounding). Those extrema are computed exactly, axis by axis
 * physical: the largest extinction over those voxels is at most 0.
 
 A sample inside an empty block contributes exactly nothing (optical depth 0,
-so no colour and no change of T, also in fixed point), so skipping the
-segments whose samples lie in it changes no bit of the image: the march
-jumps from a sample in an empty block to the first segment whose sample lies
-beyond the block's exit. The block flags are rebuilt with the TF or the data.
+so no colour and no change of T, also in fixed point), so not taking it
+changes no bit of the image. Before the march, a walk over the blocks along
+each ray (:func:`occupied_interval`, no samples) finds where its first
+non-empty block begins, where its last one ends, and its longest run of
+empty blocks in between; the march visits only the segments inside the
+first and last and jumps once over the gap. Rays that meet no non-empty
+block take no sample at all. (An earlier version tested the block of every
+sample and jumped from there: it handled any number of gaps, but the test
+cost more per sample than it saved on these volumes; see BENCHMARKS.md.)
+The block flags are rebuilt with the TF or the data.
 
 Pre-integrated segments read the table at both ends, and the table's
 bilinear lookup may give opacity between two values where the TF has none,
 so a block is empty for ``preintegrated`` when its largest value lies below
 the table's zero corner: the largest k with a zero opacity in every entry
 (i, j <= k), less one entry for the interpolation (:func:`_zero_corner`).
-Only the block walk before the march is used there (no jumps within it,
-which would break the carried end value).
+Only the leading and trailing empty space is dropped there (a jump over a
+gap would break the carried end value).
 """
 
 from __future__ import annotations
@@ -118,11 +124,11 @@ def empty_blocks(grid: Grid, opts, lights=(), view=(0.0, 0.0, 1.0), k: int = BLO
 
 
 class Skipper:
-    """Block lookup and block exit (or, backwards, entry) along rays, for the recorded march.
+    """Block flags, and the block lookup and block exit along rays (for the walk).
 
-    :meth:`for_ray` does the per-ray work once, before the loop; the loop
-    body then costs a block index, one gather and three fused plane
-    distances per step.
+    :meth:`for_ray` does the per-ray work once, before the walk's loop; each
+    step then costs a block index, one gather and three fused plane
+    distances.
     """
 
     def __init__(self, empty: np.ndarray, resolution, k: int = BLOCK):
@@ -132,11 +138,11 @@ class Skipper:
         self.flags = mi.Float(empty.astype(np.float32).ravel())
         self.fraction = float(empty.mean())
 
-    def for_ray(self, a, b, leaving: bool):
+    def for_ray(self, a, b):
         """A callable ``step(p) -> (empty, t)`` for the rays ``a + t b`` (unit-cube frame).
 
         ``empty``: whether the block holding p is empty; ``t``: where the ray
-        leaves it (``leaving``) or, walking backwards, enters it.
+        leaves it.
         """
         k, nb, res = self.k, self.nb, self.res
         flags = self.flags
@@ -144,23 +150,20 @@ class Skipper:
         for i in range(3):
             flat = b[i] == 0.0
             inv = dr.select(flat, 0.0, dr.rcp(dr.select(flat, 1.0, b[i])))
-            # The plane the ray crosses: the block's upper face when it moves
-            # towards +x_i (and leaves), else the lower one.
-            up = (b[i] > 0.0) if leaving else (b[i] < 0.0)
-            side = dr.select(up, 1.0, 0.0)
-            never = mi.Float(dr.inf if leaving else -dr.inf)
-            per_axis.append((flat, inv, side, never, k / res[i], res[i] / k, float(nb[i] - 1)))
-        reduce = dr.minimum if leaving else dr.maximum
+            # The plane the ray leaves by: the block's upper face when it
+            # moves towards +x_i, else the lower one.
+            side = dr.select(b[i] > 0.0, 1.0, 0.0)
+            per_axis.append((flat, inv, side, k / res[i], res[i] / k, float(nb[i] - 1)))
 
         def step(p):
-            blk = [dr.clip(dr.floor(p[i] * ax[5]), 0.0, ax[6]) for i, ax in enumerate(per_axis)]
+            blk = [dr.clip(dr.floor(p[i] * ax[4]), 0.0, ax[5]) for i, ax in enumerate(per_axis)]
             bx, by, bz = (mi.UInt32(v) for v in blk)
             empty = dr.gather(mi.Float, flags, (bz * nb[1] + by) * nb[0] + bx) > 0.5
             t = None
-            for i, (flat, inv, side, never, size, _, _) in enumerate(per_axis):
+            for i, (flat, inv, side, size, _, _) in enumerate(per_axis):
                 plane = dr.minimum((blk[i] + side) * size, 1.0)
-                t_i = dr.select(flat, never, (plane - a[i]) * inv)
-                t = t_i if t is None else reduce(t, t_i)
+                t_i = dr.select(flat, dr.inf, (plane - a[i]) * inv)
+                t = t_i if t is None else dr.minimum(t, t_i)
             return empty, t
 
         return step
@@ -168,34 +171,51 @@ class Skipper:
 
 @dr.syntax
 def occupied_interval(skipper: "Skipper", a, b, t0, t1, active):
-    """``(t_first, t_last)``: where each ray enters its first non-empty block and leaves its last.
+    """Where each ray's non-empty blocks begin and end, and its largest gap between them.
+
+    Returns ``(t_first, t_last, gap_start, gap_end)``: the ray enters its
+    first non-empty block at t_first (+inf where every block on the ray is
+    empty) and leaves its last at t_last; [gap_start, gap_end] is the longest
+    run of empty blocks between two non-empty ones (both +inf if there is
+    none).
 
     A walk over the blocks along ``a + t b`` for t in [t0, t1], no samples
-    taken; t_first = +inf where every block on the ray is empty. Each step
-    finds the block a little past the current t, nudged by a quarter of the
-    ray's shortest voxel crossing (for progress through edges and corners).
-    The nudge can step over a sliver of a block shorter than that, but it is
-    conservative: every point of the sliver lies within half a voxel of the
-    block found, and that block's bounds cover the trilinear stencils of all
-    points up to half a voxel outside it (:func:`_block_extrema`), so a
-    sliver next to an empty block holds no opacity.
+    taken. Each step finds the block a little past the current t, nudged by
+    a quarter of the ray's shortest voxel crossing (for progress through
+    edges and corners). The nudge can step over a sliver of a block shorter
+    than that, but it is conservative: every point of the sliver lies within
+    a quarter voxel of the block found, and that block's bounds cover the
+    trilinear stencils of all points up to half a voxel outside it
+    (:func:`_block_extrema`), so a sliver next to an empty block holds no
+    opacity.
     """
-    step = skipper.for_ray(a, b, leaving=True)
+    step = skipper.for_ray(a, b)
     res = skipper.res
     crossings = dr.maximum(dr.maximum(dr.abs(b[0]) * res[0], dr.abs(b[1]) * res[1]), dr.abs(b[2]) * res[2])
     nudge = 0.25 * dr.rcp(crossings)  # |b| > 0: at least one axis crosses voxels
+    width = dr.width(t0)
     t = mi.Float(t0)
-    first = dr.full(mi.Float, dr.inf, dr.width(t0))
-    last = dr.full(mi.Float, -dr.inf, dr.width(t0))
+    first = dr.full(mi.Float, dr.inf, width)
+    last = dr.full(mi.Float, -dr.inf, width)
+    gap_start = dr.full(mi.Float, dr.inf, width)
+    gap_end = dr.full(mi.Float, dr.inf, width)
+    run_end = dr.full(mi.Float, dr.inf, width)  # where the current run of empty blocks began
     live = mi.Bool(active)
     while live:
         empty, t_exit = step(a + b * dr.minimum(t + nudge, t1))
         t_exit = dr.maximum(t_exit, t + nudge)
-        first = dr.select(~empty & (first == dr.inf), t, first)
+        seen = first < dr.inf
+        # An empty run between two non-empty blocks ends here: keep the longest.
+        closes = ~empty & seen & (run_end < dr.inf)
+        longer = closes & ((t - run_end) > dr.select(gap_start < dr.inf, gap_end - gap_start, 0.0))
+        gap_start = dr.select(longer, run_end, gap_start)
+        gap_end = dr.select(longer, t, gap_end)
+        run_end = dr.select(~empty, dr.inf, dr.select(seen & (run_end == dr.inf), t, run_end))
+        first = dr.select(~empty & ~seen, t, first)
         last = dr.select(~empty, dr.maximum(t_exit, last), last)
         t = t_exit
         live &= t < t1
-    return first, last
+    return first, last, gap_start, gap_end
 
 
 def skipper_for(grid: Grid, opts, lights, view, cache: dict, table=None):

@@ -93,3 +93,27 @@ def test_preintegrated_zero_corner_is_tight_and_safe(rng):
     # ... and a segment reaching past 0.3 does not.
     _, alpha = table.lookup(mi.Float(0.1), mi.Float(0.35))
     assert float(alpha[0]) > 0.0
+
+
+@pytest.mark.parametrize("options", [{}, {"compositing": "back_to_front"}, {"jitter": True},
+                                     {"samples_per_voxel": 1.0, "accumulation_bits": 12}])
+def test_walk_and_gap_bounds_are_tight_enough(rng, options):
+    # Two slabs with empty blocks between and around them. The block bounds
+    # give up to half a voxel of slack, so at f = 0.5 (two voxels per
+    # segment) a bound off by one segment moves a sample into or out of the
+    # slabs: the image would change.
+    data = np.zeros((40, 40, 64), np.float32)
+    data[:, :, 4:9] = rng.uniform(0.3, 1.0, (40, 40, 5))
+    data[:, :, 54:59] = rng.uniform(0.3, 1.0, (40, 40, 5))  # blocks 2 to 5 along x are empty
+    integ = {"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 1 1 0.6 0.3 0.4",
+             "samples_per_voxel": 0.5, "termination": 0.0}
+    sensor = {"type": "perspective", "fov": 50,
+              "film": {"type": "hdrfilm", "width": 24, "height": 24, "rfilter": {"type": "box"}},
+              "to_world": mi.ScalarTransform4f().look_at(origin=[3.2, 0.7, 1.1], target=[0, 0, 0], up=[0, 1, 0]),
+              "sampler": {"type": "independent", "sample_count": 1}}
+    scene = mi.load_dict(grid_scene(data, integrator=integ, env=[0.2, 0.2, 0.2], sensor=sensor))
+    scene.integrator().set_options(**options)
+    full, n_full = _render(scene, False)
+    skipped, n_skip = _render(scene, True)
+    assert np.array_equal(full, skipped)
+    assert n_skip < 0.8 * n_full
