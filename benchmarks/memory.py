@@ -18,6 +18,8 @@ import time
 
 from common import git_rev, machine
 
+ORDERS = ("post", "pre", "preintegrated")
+
 CHILD = r"""
 import resource, sys, time
 sys.path.insert(0, {here!r})
@@ -46,7 +48,7 @@ def main(argv=None) -> int:
 
     here = os.path.dirname(os.path.abspath(__file__))
     rows = []
-    for order in ("post", "pre", "preintegrated"):
+    for order in ORDERS:
         for fmt in ("float32", "float16", "uint8"):
             code = CHILD.format(here=here, n=args.n, order=order, fmt=fmt)
             out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1200)

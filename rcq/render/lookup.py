@@ -54,7 +54,10 @@ def _lerp(a, b, t):
 class DataLookup:
     """A (Z, Y, X) grid stored in ``data_format``, looked up at unit-cube points."""
 
-    def __init__(self, data: np.ndarray, data_format: str = "float32"):
+    def __init__(self, data: np.ndarray, data_format: str = "float32", adopt=None):
+        """``adopt(padded)``, if given, receives the padded float32 host array
+        (Z + 6, Y + 6, X + 6) before it is copied to the device, so that the
+        caller can drop its own copy of ``data`` and keep a view instead."""
         if data_format not in DATA_FORMATS:
             raise OptionError(f"raycast: 'data_format' must be one of {', '.join(DATA_FORMATS)} "
                               f"(got {data_format!r})")
@@ -68,7 +71,12 @@ class DataLookup:
         if data_format == "uint8":
             lo, hi = float(data.min()), float(data.max())
             self.lo, self.step = lo, (hi - lo) / 255.0 if hi > lo else 1.0
-        padded = np.pad(self._encode(data), PAD, mode="edge").ravel()
+        padded = np.pad(data if data_format == "float32" and data.dtype == np.float32 else self._encode(data),
+                        PAD, mode="edge")
+        if adopt is not None and data_format == "float32":
+            adopt(padded)
+        del data
+        padded = padded.ravel()
         # 8- and 16-bit values are read as the 32-bit words that hold them:
         # CPUs have no 8- or 16-bit gather, and LLVM would split those into
         # one load per lane.

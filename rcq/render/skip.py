@@ -45,6 +45,21 @@ from .volume import Grid
 BLOCK = 8
 
 
+def _outside_ends(a: np.ndarray, axis: int, k: int):
+    """The voxels just outside each block along ``axis``, clamped: bk - 1 (0 for
+    the first block) and bk + k (L - 1 for the last), by basic slicing (no
+    fancy-indexed copy of the grid)."""
+    L = a.shape[axis]
+    B = -(-L // k)
+
+    def sl(*args):
+        return a[(slice(None),) * axis + (slice(*args),)]
+
+    before = np.concatenate([sl(0, 1), sl(k - 1, (B - 1) * k, k)], axis=axis)
+    after = np.concatenate([sl(k, (B - 1) * k + 1, k), sl(L - 1, L)], axis=axis)
+    return before, after
+
+
 def _block_extrema(values: np.ndarray, k: int):
     """Per-block (min, max) of the values within each block plus one voxel around it.
 
@@ -58,14 +73,11 @@ def _block_extrema(values: np.ndarray, k: int):
     """
     mn, mx = values, values
     for axis in (2, 1, 0):
-        L = values.shape[axis]
-        starts = np.arange(0, L, k)
-        lo_idx = np.clip(starts - 1, 0, L - 1)
-        hi_idx = np.clip(np.minimum(starts + k, L), 0, L - 1)
-        mn = np.minimum(np.minimum.reduceat(mn, starts, axis=axis),
-                        np.minimum(mn.take(lo_idx, axis=axis), mn.take(hi_idx, axis=axis)))
-        mx = np.maximum(np.maximum.reduceat(mx, starts, axis=axis),
-                        np.maximum(mx.take(lo_idx, axis=axis), mx.take(hi_idx, axis=axis)))
+        starts = np.arange(0, values.shape[axis], k)
+        b_mn, a_mn = _outside_ends(mn, axis, k)
+        b_mx, a_mx = _outside_ends(mx, axis, k)
+        mn = np.minimum(np.minimum.reduceat(mn, starts, axis=axis), np.minimum(b_mn, a_mn))
+        mx = np.maximum(np.maximum.reduceat(mx, starts, axis=axis), np.maximum(b_mx, a_mx))
     return mn, mx
 
 

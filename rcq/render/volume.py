@@ -74,11 +74,18 @@ class Grid:
     def make_texture(self, data_format: str = "float32"):
         """The data lookup (:class:`rcq.render.lookup.DataLookup`): ``float32``
         (exact), ``float16`` (half the memory) or ``uint8`` (a quarter)."""
-        from .lookup import DataLookup
+        from .lookup import PAD, DataLookup
 
         self.texture = None  # free the old storage before the new one is made
+
+        def adopt(padded):
+            # float32: the padded host copy's interior is the data itself, so
+            # the grid keeps a view of it and the original copy is freed
+            # before the device copy is made (set-up peaks one grid lower).
+            self.data = padded[PAD:-PAD, PAD:-PAD, PAD:-PAD]
+
         try:
-            self.texture = DataLookup(self.data, data_format)
+            self.texture = DataLookup(self.data, data_format, adopt=adopt)
         except Exception:
             self.texture_format = None  # nothing usable: the next render tries again (and says why)
             raise
@@ -202,6 +209,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
         phase_g=phase_g,
         phase_name=phase_name,
     )
+    del data  # the grid holds it; make_texture may replace it by a view of the padded copy
     _check_against_mitsuba(grid, med)
     grid.make_texture(data_format)
     return grid

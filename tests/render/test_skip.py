@@ -50,15 +50,18 @@ def test_physical_mode_skips_exact_zeros(rng):
     assert np.array_equal(full, skipped) and n_skip < 0.7 * n_full
 
 
-def test_block_extrema_include_the_border(rng):
-    v = rng.uniform(0, 1, (10, 9, 17))
-    mn, mx = _block_extrema(v, 4)
-    assert mn.shape == (3, 3, 5)
-    # Block (1, 0, 2) spans voxels z 4..7, y 0..3, x 8..11; with one voxel on
-    # each side (clamped) its samples read v[3:9, 0:5, 7:13]: the bounds must
-    # contain those values (they may be wider: neighbouring blocks count).
-    sub = v[3:9, 0:5, 7:13]
-    assert mn[1, 0, 2] <= sub.min() and mx[1, 0, 2] >= sub.max()
+def test_block_extrema_are_exact_over_the_block_and_its_border(rng):
+    # Block b along an axis of length L holds voxels [bk, bk + k); its
+    # samples read voxels bk - 1 .. bk + k (clamped): the bounds must be the
+    # extrema over exactly that box, for ragged last blocks and any k.
+    for shape in [(10, 9, 17), (1, 1, 1), (8, 8, 8), (9, 16, 3), (33, 7, 25)]:
+        for k in (1, 2, 4, 8):
+            v = rng.uniform(0, 1, shape)
+            mn, mx = _block_extrema(v, k)
+            assert mn.shape == tuple(-(-n // k) for n in shape)
+            for idx in np.ndindex(mn.shape):
+                box = tuple(slice(max(b * k - 1, 0), min(b * k + k + 1, n)) for b, n in zip(idx, shape, strict=True))
+                assert mn[idx] == v[box].min() and mx[idx] == v[box].max()
 
 
 def test_blocks_are_conservative_for_the_window():
