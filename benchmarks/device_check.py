@@ -1,0 +1,112 @@
+"""The prepared GPU check: run it (once, briefly) when a GPU machine is lent.
+
+1. Correctness: a small scene rendered with ``cuda_ad_rgb`` must match
+   ``llvm_ad_rgb`` (the tested CPU variant) in every order, to float32
+   rounding of the different backends (5e-5 here).
+2. Speed: the issue's GPU benchmark, 1024x1024 of a 512^3 grid (the sphere
+   density), post-classified, f = 2, unshaded and shaded; frames per second
+   after a warm-up frame, median of 10.
+
+Writes a JSON (``--json``) and prints one line per result. On a machine
+without CUDA it says so and exits 2. ``--variant llvm_ad_rgb`` dry-runs the
+same script on the CPU (smaller sizes with ``--quick``).
+
+    python benchmarks/device_check.py --json $OUT/device.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+from common import BENCH_TF, git_rev, machine, sphere_density, volume_scene
+
+
+def _render(variant: str, data, res: int, spp: int = 1, **integ):
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    options = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF, **integ}
+    d = volume_scene(data, res=res, integrator=options)
+    d["sensor"]["sampler"] = {"type": "stratified", "sample_count": spp, "jitter": False}
+    scene = mi.load_dict(d)
+
+    def frame():
+        img = mi.render(scene, spp=spp)
+        dr.eval(img)
+        dr.sync_thread()
+        return img
+
+    t0 = time.perf_counter()
+    img = frame()
+    first = time.perf_counter() - t0
+    return scene, frame, first, np.array(img, dtype=np.float64)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--variant", default="cuda_ad_rgb")
+    ap.add_argument("--quick", action="store_true", help="small sizes (a dry run on the CPU)")
+    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+
+    import mitsuba as mi
+
+    if args.variant not in mi.variants():
+        print(f"device_check: variant {args.variant} is not available here (have: {', '.join(mi.variants())})")
+        return 2
+    try:
+        import drjit as dr
+
+        if args.variant.startswith("cuda") and not dr.has_backend(dr.JitBackend.CUDA):
+            print("device_check: no CUDA device or driver on this machine")
+            return 2
+    except Exception as exc:  # a broken driver: say so, never abort
+        print(f"device_check: CUDA unusable: {exc}")
+        return 2
+
+    out = {"benchmark": "device_check", "date": time.strftime("%Y-%m-%d"), "machine": machine(),
+           "commit": git_rev(), "variant": args.variant, "checks": [], "timings": []}
+    small = sphere_density(48)
+    ok = True
+    for integ in ({"order": "post"}, {"order": "post", "shading": "phong"}, {"order": "pre", "interpolation": "goss"},
+                  {"order": "preintegrated"}, {"order": "post", "accumulation_bits": 12}):
+        _, _, _, ref = _render("llvm_ad_rgb", small, 32, **integ)
+        _, _, _, img = _render(args.variant, small, 32, **integ)
+        err = float(abs(img - ref).max())
+        passed = err < 5e-5 or (integ.get("accumulation_bits") and err <= 2.0 ** -12 + 5e-5)
+        ok &= bool(passed)
+        out["checks"].append({"options": integ, "max_abs_vs_llvm": err, "passed": bool(passed)})
+        print(f"{args.variant} against llvm_ad_rgb, {integ}: max |difference| {err:.2e} "
+              f"{'ok' if passed else 'FAILED'}", flush=True)
+
+    n, res = (64, 128) if args.quick else (512, 1024)
+    data = sphere_density(n)
+    for shading in ("none", "phong"):
+        _, frame, first, _ = _render(args.variant, data, res, shading=shading)
+        times = []
+        for _ in range(args.frames):
+            t0 = time.perf_counter()
+            frame()
+            times.append(time.perf_counter() - t0)
+        med = statistics.median(times)
+        out["timings"].append({"grid": n, "image": res, "shading": shading, "first_frame_s": first,
+                               "frame_s": med, "fps": 1.0 / med, "frame_s_all": times})
+        print(f"{args.variant} {n}^3 at {res}^2, post, {shading}: first frame {first:.2f} s, "
+              f"then {med * 1e3:.1f} ms/frame = {1.0 / med:.1f} frames/s", flush=True)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
