@@ -102,3 +102,12 @@ def timed(fn, repeat: int):
         fn()
         times.append(time.perf_counter() - t0)
     return first, times
+
+
+def save_json(path, result) -> None:
+    """Write a benchmark's result (if a path was given)."""
+    import json
+
+    if path:
+        with open(path, "w") as fh:
+            json.dump(result, fh, indent=2)

@@ -12,13 +12,12 @@ counted by the kernel itself).
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
 from baseline import lookup_ceiling
 from baseline import run as run_baseline
-from common import BENCH_TF, git_rev, machine, sphere_density, timed, volume_scene
+from common import BENCH_TF, git_rev, machine, save_json, sphere_density, timed, volume_scene
 
 
 def main(argv=None) -> int:
@@ -95,9 +94,7 @@ def main(argv=None) -> int:
           f"{result['msamples_per_s']:.0f} M samples/s; plain Dr.Jit march (128^3, 256 steps) "
           f"{base_rate:.0f} M samples/s in the same run: ratio {result['rate_vs_baseline']:.2f}; loops that only "
           f"look the data up: trilinear {ceiling['trilinear']:.0f}, nearest {ceiling['nearest']:.0f} M samples/s")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(result, fh, indent=2)
+    save_json(args.json, result)
     return 0
 
 

@@ -38,13 +38,12 @@ Debian packages ``libegl1 libegl-mesa0 libgl1-mesa-dri`` (offscreen EGL).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
 import time
 
-from common import BENCH_TF, git_rev, machine, sphere_density, volume_scene
+from common import BENCH_TF, git_rev, machine, save_json, sphere_density, volume_scene
 
 CAMERA = dict(origin=(2.2, 1.6, 3.4), target=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), fov=32.0)
 
@@ -247,9 +246,7 @@ def main(argv=None) -> int:
         for name, e in result["error"].items():
             print(f"  {name:8s} against the float64 reference: RMSE {e['rmse']:.2e}, max {e['max_abs']:.2e} "
                   f"({e['max_lsb8']:.2f} LSB of 8 bits)")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(result, fh, indent=2)
+    save_json(args.json, result)
     return 0
 
 
