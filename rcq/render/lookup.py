@@ -63,6 +63,9 @@ class DataLookup:
                               f"(got {data_format!r})")
         self.format = data_format
         Z, Y, X = data.shape
+        if (X + 2 * PAD) * (Y + 2 * PAD) * (Z + 2 * PAD) >= 2**32:
+            raise OptionError(f"raycast: a {X}x{Y}x{Z} grid has more voxels than 32-bit indices reach "
+                              "(about 1600^3); crop or downsample it")
         self.res = (X, Y, Z)
         self.lo, self.step = 0.0, 1.0
         if data_format == "float16" and float(np.abs(data).max(initial=0.0)) > 65504.0:
@@ -148,7 +151,10 @@ class DataLookup:
             # stencil: beyond it every value (and every value one voxel
             # nearer) is the border's. The padding covers x0 - 1 >= -2 and
             # x0 + 2 <= N + 2.
-            x = dr.clip(dr.fma(p[i], float(n), -0.5), -1.0, float(n))
+            # The select also maps NaN (a point at t = inf on a ray that
+            # misses, 0 * inf) to -1: every index stays inside the array.
+            x = dr.fma(p[i], float(n), -0.5)
+            x = dr.minimum(dr.select(x > -1.0, x, -1.0), float(n))
             x0 = dr.floor(x)
             w.append(x - x0)
             term = mi.UInt32(x0 + float(PAD)) * self.strides[i]

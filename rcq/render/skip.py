@@ -168,7 +168,9 @@ class Skipper:
             per_axis.append((flat, inv, side, k / res[i], res[i] / k, float(nb[i] - 1)))
 
         def step(p):
-            blk = [dr.clip(dr.floor(p[i] * ax[4]), 0.0, ax[5]) for i, ax in enumerate(per_axis)]
+            # select, not clip: a NaN point (masked lanes) must give a valid index too
+            blk = [dr.floor(p[i] * ax[4]) for i, ax in enumerate(per_axis)]
+            blk = [dr.minimum(dr.select(v > 0.0, v, 0.0), ax[5]) for v, ax in zip(blk, per_axis, strict=True)]
             bx, by, bz = (mi.UInt32(v) for v in blk)
             empty = dr.gather(mi.Float, flags, (bz * nb[1] + by) * nb[0] + bx) > 0.5
             t = None

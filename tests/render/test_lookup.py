@@ -100,3 +100,23 @@ def test_skipping_is_exact_for_narrow_formats(rng, fmt):
     full = render(scene, seed=1)
     n_full = float(dr.sum(r.last_steps)[0])
     assert np.array_equal(full, skipped) and n_skip < n_full
+
+
+def test_lookup_of_nan_and_infinite_points_stays_in_the_grid():
+    # A ray that misses the box has t = inf, and 0 * inf = NaN: such points
+    # reach the lookup in masked or discarded lanes and must read inside the
+    # array (as the border value), never outside it.
+    data = np.arange(27, dtype=np.float32).reshape(3, 3, 3)
+    lut = DataLookup(data, "float32")
+    nan, inf = float("nan"), float("inf")
+    p = mi.Point3f(mi.Float([nan, inf, -inf, 0.5]), mi.Float([nan, 0.5, 0.5, inf]), mi.Float([0.5, 0.5, 0.5, -inf]))
+    v = np.array(lut.eval(p)[0])
+    assert np.all(np.isfinite(v)) and np.all((v >= 0) & (v <= 26))
+    v, du = lut.eval_gradient(p)
+    assert np.all(np.isfinite(np.array(v)))
+
+
+def test_too_many_voxels_for_32_bit_indices():
+    big = np.lib.stride_tricks.as_strided(np.zeros(1, np.float32), shape=(1700, 1700, 1700), strides=(0, 0, 0))
+    with pytest.raises(OptionError, match="32-bit indices"):
+        DataLookup(big, "float32")
