@@ -24,6 +24,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..optics.shade import blinn_phong, blinn_phong_ref, gradient, gradient_ref
+from .lookup import PAD, ChannelLookup
 from .options import RaycastOptions
 from .volume import Grid
 
@@ -73,11 +74,18 @@ def pre_classifier(rgba_tex, interpolation: str):
     return classify
 
 
-def _voxel_points(grid: Grid):
+def _voxel_points(grid: Grid, pad: int = 0):
+    """Unit-cube and world points of every voxel centre; with ``pad``, of a grid
+    padded by ``pad`` voxels on every side, whose padding repeats the border
+    voxels (edge clamping, as the lookup reads them)."""
     X, Y, Z = grid.resolution
-    idx = dr.arange(mi.UInt32, X * Y * Z)
-    i, j, k = idx % X, (idx // X) % Y, idx // (X * Y)
-    u = mi.Point3f((mi.Float(i) + 0.5) / X, (mi.Float(j) + 0.5) / Y, (mi.Float(k) + 0.5) / Z)
+    PX, PY, PZ = X + 2 * pad, Y + 2 * pad, Z + 2 * pad
+    idx = dr.arange(mi.UInt32, PX * PY * PZ)
+    coords = []
+    for flat, n in ((idx % PX, X), ((idx // PX) % PY, Y), (idx // (PX * PY), Z)):
+        v = mi.Float(mi.Int32(flat) - pad)
+        coords.append((dr.clip(v, 0.0, n - 1.0) + 0.5) / n)
+    u = mi.Point3f(*coords)
     M = mi.Transform4f(grid.to_world.astype(np.float32).tolist())
     return u, M @ u
 
@@ -109,9 +117,13 @@ def store_ref(rgb, alpha, bits: int, encoding: str):
     return rgb, alpha
 
 
-def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view) -> mi.TensorXf:
-    """(Z, Y, X, 4) RGBA of every voxel (opacity-weighted colour for Goss)."""
-    u, x = _voxel_points(grid)
+def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view, pad: int = 0):
+    """(Z, Y, X, 4) RGBA of every voxel (opacity-weighted colour for Goss), a tensor.
+
+    With ``pad`` > 0: the flat array of the grid padded by ``pad`` voxels on
+    every side (border voxels repeated), for :class:`~rcq.render.lookup.ChannelLookup`.
+    """
+    u, x = _voxel_points(grid, pad)
     tex = grid.texture
     if opts.needs_gradient:
         v, g = gradient(tex, u, grid.resolution, _matrix3(grid), with_value=True)
@@ -124,12 +136,12 @@ def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view) -> mi.Tensor
         color, alpha = _store(color, alpha, opts.storage_bits, opts.alpha_encoding)
     if opts.interpolation == "goss":
         color = color * alpha
-    X, Y, Z = grid.resolution
+    X, Y, Z = (n + 2 * pad for n in grid.resolution)
     flat = dr.zeros(mi.Float, X * Y * Z * 4)
     base = dr.arange(mi.UInt32, X * Y * Z) * 4
     for c, val in enumerate((color[0], color[1], color[2], alpha)):
         dr.scatter(flat, val, base + c)
-    return mi.TensorXf(flat, shape=(Z, Y, X, 4))
+    return flat if pad else mi.TensorXf(flat, shape=(Z, Y, X, 4))
 
 
 def classify_shade_ref(grid: Grid, opts: RaycastOptions, v, g, V, x, lights):
@@ -160,9 +172,10 @@ def classify_voxels_ref(grid: Grid, opts: RaycastOptions, lights, view) -> np.nd
 
 
 def classified_texture(grid: Grid, opts: RaycastOptions, lights, view):
-    """The pre-classified grid as a 4-channel texture, cached on ``grid``.
+    """The pre-classified grid as a 4-channel lookup, cached on ``grid``.
 
-    16 bytes per voxel; one grid is kept (a 512^3 RGBA grid is 2 GiB).
+    16 bytes per voxel, padded like the data grid (:mod:`rcq.render.lookup`);
+    one grid is kept (a 512^3 RGBA grid is 2 GiB).
     """
     key = json.dumps(
         [opts.tf.to_json(), opts.interpolation, opts.shading, repr(opts.phong), opts.storage_bits,
@@ -173,9 +186,9 @@ def classified_texture(grid: Grid, opts: RaycastOptions, lights, view):
     cache = grid.classified
     if key not in cache:
         cache.clear()
-        tensor = classify_voxels(grid, opts, lights, view)
-        cache[key] = mi.Texture3f(tensor, use_accel=False, filter_mode=dr.FilterMode.Linear,
-                                  wrap_mode=dr.WrapMode.Clamp)
+        flat = classify_voxels(grid, opts, lights, view, pad=PAD)
+        dr.eval(flat)
+        cache[key] = ChannelLookup(flat, grid.resolution, 4)
     return cache[key]
 
 

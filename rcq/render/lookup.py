@@ -51,6 +51,71 @@ def _lerp(a, b, t):
     return dr.fma(t, b - a, a)
 
 
+def _cell(p, res, strides):
+    """Base index of the cell's (x0, y0, z0) corner in a padded grid, and the weights (fx, fy, fz)."""
+    base, w = None, []
+    for i in range(3):
+        n = res[i]
+        # Clamping the coordinate to [-1, N] changes no lookup of the
+        # stencil: beyond it every value (and every value one voxel
+        # nearer) is the border's. The padding covers x0 - 1 >= -2 and
+        # x0 + 2 <= N + 2.
+        # The select also maps NaN (a point at t = inf on a ray that
+        # misses, 0 * inf) to -1: every index stays inside the array.
+        x = dr.fma(p[i], float(n), -0.5)
+        x = dr.minimum(dr.select(x > -1.0, x, -1.0), float(n))
+        x0 = dr.floor(x)
+        w.append(x - x0)
+        term = mi.UInt32(x0 + float(PAD)) * strides[i]
+        base = term if base is None else base + term
+    return base, w
+
+
+def padded_strides(res):
+    """Element strides (x, y, z) of a grid of ``res`` = (X, Y, Z) padded by PAD on every side."""
+    X, Y, _ = res
+    PX, PY = X + 2 * PAD, Y + 2 * PAD
+    return (1, PX, PX * PY)
+
+
+class ChannelLookup:
+    """Trilinear lookup of a padded, interleaved float32 grid of C channels (the pre-classified RGBA).
+
+    ``array``: (Z + 2 PAD, Y + 2 PAD, X + 2 PAD, C) flattened, on the device;
+    the padding holds copies of the border voxels. Same conventions and the
+    same nested ``lerp`` as :class:`DataLookup`; one gather per corner and
+    channel.
+    """
+
+    def __init__(self, array, res, channels: int):
+        self.array, self.res, self.channels = array, tuple(res), int(channels)
+        self.strides = padded_strides(self.res)
+
+    def eval(self, p):
+        """The C channels at unit-cube points p (a list, as ``Texture3f.eval`` returns)."""
+        base, (fx, fy, fz) = _cell(p, self.res, self.strides)
+        _, sy, sz = self.strides
+        C = self.channels
+        out = []
+        for c in range(C):
+            g = lambda off, c=c: dr.gather(mi.Float, self.array, (base + off) * C + c)  # noqa: E731
+            c00 = _lerp(g(0), g(1), fx)
+            c10 = _lerp(g(sy), g(sy + 1), fx)
+            c01 = _lerp(g(sz), g(sz + 1), fx)
+            c11 = _lerp(g(sz + sy), g(sz + sy + 1), fx)
+            out.append(_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz))
+        return out
+
+    def channel_host(self, c: int) -> np.ndarray:
+        """Channel c of the unpadded grid, (Z, Y, X) float32 on the host."""
+        X, Y, Z = self.res
+        idx = dr.arange(mi.UInt32, X * Y * Z)
+        i, j, k = idx % X, (idx // X) % Y, idx // (X * Y)
+        sx, sy, sz = self.strides
+        flat = ((k + PAD) * sz + (j + PAD) * sy + (i + PAD) * sx) * self.channels + c
+        return np.array(dr.gather(mi.Float, self.array, flat), dtype=np.float32).reshape(Z, Y, X)
+
+
 class DataLookup:
     """A (Z, Y, X) grid stored in ``data_format``, looked up at unit-cube points."""
 
@@ -92,8 +157,7 @@ class DataLookup:
             self.array = mi.UInt32(words.view(np.uint32))
             del words
         del padded
-        PX, PY = X + 2 * PAD, Y + 2 * PAD
-        self.strides = (1, PX, PX * PY)
+        self.strides = padded_strides(self.res)
         self.nbytes = int(np.dtype(self._dtype).itemsize) * (X + 2 * PAD) * (Y + 2 * PAD) * (Z + 2 * PAD)
 
     @property
@@ -144,22 +208,7 @@ class DataLookup:
 
     def _cell(self, p):
         """Base index of the cell's (x0, y0, z0) corner and the weights (fx, fy, fz)."""
-        base, w = None, []
-        for i in range(3):
-            n = self.res[i]
-            # Clamping the coordinate to [-1, N] changes no lookup of the
-            # stencil: beyond it every value (and every value one voxel
-            # nearer) is the border's. The padding covers x0 - 1 >= -2 and
-            # x0 + 2 <= N + 2.
-            # The select also maps NaN (a point at t = inf on a ray that
-            # misses, 0 * inf) to -1: every index stays inside the array.
-            x = dr.fma(p[i], float(n), -0.5)
-            x = dr.minimum(dr.select(x > -1.0, x, -1.0), float(n))
-            x0 = dr.floor(x)
-            w.append(x - x0)
-            term = mi.UInt32(x0 + float(PAD)) * self.strides[i]
-            base = term if base is None else base + term
-        return base, w
+        return _cell(p, self.res, self.strides)
 
     def eval(self, p):
         """``[v]`` at unit-cube points p (a list, as ``Texture3f.eval`` returns)."""

@@ -82,11 +82,8 @@ def _block_extrema(values: np.ndarray, k: int):
 
 
 def _alpha_channel(tex) -> np.ndarray:
-    """The opacity channel of a 4-channel texture, as (Z, Y, X) float32 (no RGBA copy on the host)."""
-    tensor = tex.tensor()
-    Z, Y, X, _ = tensor.shape
-    alpha = dr.gather(mi.Float, tensor.array, dr.arange(mi.UInt32, X * Y * Z) * 4 + 3)
-    return np.array(alpha, dtype=np.float32).reshape(Z, Y, X)
+    """The opacity channel of the pre-classified grid, as (Z, Y, X) float32 (no RGBA copy on the host)."""
+    return tex.channel_host(3)
 
 
 def _zero_corner(table) -> float:

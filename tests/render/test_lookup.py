@@ -61,12 +61,15 @@ def test_value_and_gradient_match_twins(rng, fmt):
 def test_storage_rounding(rng):
     data = rng.uniform(0, 2, (5, 6, 7)).astype(np.float32)
     data[0, 0, 0] = 0.0
+    data[1, 1, 1] = 1e-5  # a half subnormal
     u8 = DataLookup(data, "uint8").stored_data(data)
     step = float(data.max()) / 255
     assert np.abs(u8 - data).max() <= step / 2 + 1e-6  # 256 levels over [0, max]: half a level
     assert u8[0, 0, 0] == 0.0  # empty space stays exactly empty
     f16 = DataLookup(data, "float16").stored_data(data)
-    assert np.all(np.abs(f16 - data) <= 2.0**-11 * np.abs(data))  # round to nearest, 11 bits
+    # Round to nearest, 11 significant bits; below 2^-14 (half's subnormals) the
+    # spacing is 2^-24, so the error is at most 2^-25 there.
+    assert np.all(np.abs(f16 - data) <= np.maximum(2.0**-11 * np.abs(data), 2.0**-25))
     constant = DataLookup(np.full((3, 3, 3), 0.7, np.float32), "uint8")
     assert np.all(constant.stored_data(np.full((3, 3, 3), 0.7, np.float32)) == np.float32(0.7))
 
