@@ -16,6 +16,16 @@ def _plt():
     return plt
 
 
+def _save(fig, path, dpi: int = 100) -> None:
+    """Lay out, write atomically as PNG, and close."""
+    from .. import io
+
+    fig.tight_layout()
+    with io.atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    _plt().close(fig)
+
+
 def contact_sheet(result, images: dict, path: str) -> None:
     """All images of a sweep: columns = first parameter, rows = the others.
 
@@ -52,15 +62,11 @@ def contact_sheet(result, images: dict, path: str) -> None:
                 a.set_yticks([])
             if ci == 0:
                 dax.axis("off")
-    fig.tight_layout()
-    with io.atomic_path(path, ".png") as tmp:
-        fig.savefig(tmp, dpi=90, format="png")
-    plt.close(fig)
+    _save(fig, path, dpi=90)
 
 
 def error_vs_bits_plot(curves: dict, path: str) -> None:
     """The report's fig. 10: max and mean error (8-bit LSBs) against buffer bits."""
-    from .. import io
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -73,10 +79,7 @@ def error_vs_bits_plot(curves: dict, path: str) -> None:
     ax.set_ylabel("error against float (8-bit LSBs)")
     ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    with io.atomic_path(path, ".png") as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
+    _save(fig, path, dpi=100)
 
 
 def image_strip(images, titles, path: str, columns: int | None = None, linear=None) -> None:
@@ -100,15 +103,11 @@ def image_strip(images, titles, path: str, columns: int | None = None, linear=No
         else:
             ax.imshow(io.srgb8(img))
         ax.set_title(titles[k], fontsize=7)
-    fig.tight_layout()
-    with io.atomic_path(path, ".png") as tmp:
-        fig.savefig(tmp, dpi=90, format="png")
-    plt.close(fig)
+    _save(fig, path, dpi=90)
 
 
 def speed_vs_error_plot(rows, path: str) -> None:
     """Log-log RMSE against render seconds, one curve per method."""
-    from .. import io
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 4.2))
@@ -125,15 +124,11 @@ def speed_vs_error_plot(rows, path: str) -> None:
     ax.set_ylabel("RMSE against the reference")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    with io.atomic_path(path, ".png") as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
+    _save(fig, path, dpi=100)
 
 
 def t_image_plot(t_img, path: str, title: str) -> None:
     """The per-pixel Welch t image, diverging colours clipped at |t| = 5."""
-    from .. import io
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(4.5, 4.2))
@@ -142,20 +137,7 @@ def t_image_plot(t_img, path: str, title: str) -> None:
     ax.set_title(title[:90] + ("..." if len(title) > 90 else ""), fontsize=6)
     ax.set_xticks([])
     ax.set_yticks([])
-    fig.tight_layout()
-    with io.atomic_path(path, ".png") as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
-
-
-def _save(fig, path):
-    from .. import io
-
-    plt = _plt()
-    fig.tight_layout()
-    with io.atomic_path(path, ".png") as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
+    _save(fig, path, dpi=100)
 
 
 def flicker_plot(fl: dict, path: str) -> None:
@@ -168,7 +150,7 @@ def flicker_plot(fl: dict, path: str) -> None:
     ax.set_ylabel("shown fraction")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    _save(fig, path)
+    _save(fig, path, dpi=100)
 
 
 def rate_error_plot(rates, curves: dict, path: str) -> None:
@@ -181,4 +163,4 @@ def rate_error_plot(rates, curves: dict, path: str) -> None:
     ax.set_ylabel("RMSE against post at f = 64")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    _save(fig, path)
+    _save(fig, path, dpi=100)
