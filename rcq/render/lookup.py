@@ -71,6 +71,17 @@ def _cell(p, res, strides):
     return base, w
 
 
+def _trilinear(fetch, base, w, strides):
+    """Nested lerps (x, then y, then z) over the cell's 8 corners; ``fetch(index)`` reads one."""
+    fx, fy, fz = w
+    _, sy, sz = strides
+    c00 = _lerp(fetch(base), fetch(base + 1), fx)
+    c10 = _lerp(fetch(base + sy), fetch(base + sy + 1), fx)
+    c01 = _lerp(fetch(base + sz), fetch(base + sz + 1), fx)
+    c11 = _lerp(fetch(base + sz + sy), fetch(base + sz + sy + 1), fx)
+    return _lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)
+
+
 def padded_strides(res):
     """Element strides (x, y, z) of a grid of ``res`` = (X, Y, Z) padded by PAD on every side."""
     X, Y, _ = res
@@ -93,18 +104,10 @@ class ChannelLookup:
 
     def eval(self, p):
         """The C channels at unit-cube points p (a list, as ``Texture3f.eval`` returns)."""
-        base, (fx, fy, fz) = _cell(p, self.res, self.strides)
-        _, sy, sz = self.strides
+        base, w = _cell(p, self.res, self.strides)
         C = self.channels
-        out = []
-        for c in range(C):
-            g = lambda off, c=c: dr.gather(mi.Float, self.array, (base + off) * C + c)  # noqa: E731
-            c00 = _lerp(g(0), g(1), fx)
-            c10 = _lerp(g(sy), g(sy + 1), fx)
-            c01 = _lerp(g(sz), g(sz + 1), fx)
-            c11 = _lerp(g(sz + sy), g(sz + sy + 1), fx)
-            out.append(_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz))
-        return out
+        return [_trilinear(lambda idx, c=c: dr.gather(mi.Float, self.array, idx * C + c), base, w, self.strides)
+                for c in range(C)]
 
     def channel_host(self, c: int) -> np.ndarray:
         """Channel c of the unpadded grid, (Z, Y, X) float32 on the host."""
@@ -158,7 +161,6 @@ class DataLookup:
             del words
         del padded
         self.strides = padded_strides(self.res)
-        self.nbytes = int(np.dtype(self._dtype).itemsize) * (X + 2 * PAD) * (Y + 2 * PAD) * (Z + 2 * PAD)
 
     @property
     def _dtype(self):
@@ -182,10 +184,6 @@ class DataLookup:
         if self.format == "uint8":
             return self.lo + enc.astype(np.float64) * self.step
         return enc.astype(np.float64)
-
-    def stored_data(self, data: np.ndarray) -> np.ndarray:
-        """The whole grid as stored (float64), for float64 twins."""
-        return self.stored(data)
 
     # -- kernel -------------------------------------------------------------
     def _fetch(self, idx):
@@ -212,14 +210,8 @@ class DataLookup:
 
     def eval(self, p):
         """``[v]`` at unit-cube points p (a list, as ``Texture3f.eval`` returns)."""
-        base, (fx, fy, fz) = self._cell(p)
-        _, sy, sz = self.strides
-        g = lambda off: self._fetch(base + off)  # noqa: E731
-        c00 = _lerp(g(0), g(1), fx)
-        c10 = _lerp(g(sy), g(sy + 1), fx)
-        c01 = _lerp(g(sz), g(sz + 1), fx)
-        c11 = _lerp(g(sz + sy), g(sz + sy + 1), fx)
-        return [_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)]
+        base, w = self._cell(p)
+        return [_trilinear(self._fetch, base, w, self.strides)]
 
     def eval_gradient(self, p):
         """``(v, [dv/du_x, dv/du_y, dv/du_z])``: value and central differences in unit-cube units."""

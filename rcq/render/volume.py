@@ -101,7 +101,7 @@ class Grid:
             return self.data
         if self.texture_format not in self._stored:
             self._stored.clear()
-            self._stored[self.texture_format] = self.texture.stored_data(self.data)
+            self._stored[self.texture_format] = self.texture.stored(self.data)
         return self._stored[self.texture_format]
 
     @property

@@ -30,7 +30,7 @@ def _grid(rng, fmt):
 def test_lookup_matches_twin(rng, fmt):
     data = _grid(rng, fmt)
     lut = DataLookup(data, fmt)
-    stored = lut.stored_data(data)
+    stored = lut.stored(data)
     # Points inside, on the border and outside the unit cube (clamped).
     u = rng.uniform(-0.2, 1.2, (4000, 3))
     u[:200] = np.round(u[:200] * 4) / 4
@@ -45,7 +45,7 @@ def test_lookup_matches_twin(rng, fmt):
 def test_value_and_gradient_match_twins(rng, fmt):
     data = _grid(rng, fmt)
     lut = DataLookup(data, fmt)
-    stored = lut.stored_data(data)
+    stored = lut.stored(data)
     A = rng.normal(size=(3, 3))
     u = rng.uniform(-0.1, 1.1, (3000, 3))
     u32 = u.astype(np.float32).astype(np.float64)
@@ -62,16 +62,16 @@ def test_storage_rounding(rng):
     data = rng.uniform(0, 2, (5, 6, 7)).astype(np.float32)
     data[0, 0, 0] = 0.0
     data[1, 1, 1] = 1e-5  # a half subnormal
-    u8 = DataLookup(data, "uint8").stored_data(data)
+    u8 = DataLookup(data, "uint8").stored(data)
     step = float(data.max()) / 255
     assert np.abs(u8 - data).max() <= step / 2 + 1e-6  # 256 levels over [0, max]: half a level
     assert u8[0, 0, 0] == 0.0  # empty space stays exactly empty
-    f16 = DataLookup(data, "float16").stored_data(data)
+    f16 = DataLookup(data, "float16").stored(data)
     # Round to nearest, 11 significant bits; below 2^-14 (half's subnormals) the
     # spacing is 2^-24, so the error is at most 2^-25 there.
     assert np.all(np.abs(f16 - data) <= np.maximum(2.0**-11 * np.abs(data), 2.0**-25))
     constant = DataLookup(np.full((3, 3, 3), 0.7, np.float32), "uint8")
-    assert np.all(constant.stored_data(np.full((3, 3, 3), 0.7, np.float32)) == np.float32(0.7))
+    assert np.all(constant.stored(np.full((3, 3, 3), 0.7, np.float32)) == np.float32(0.7))
 
 
 def test_bad_formats():
