@@ -21,7 +21,8 @@ first and last and jumps once over the gap. Rays that meet no non-empty
 block take no sample at all. (An earlier version tested the block of every
 sample and jumped from there: it handled any number of gaps, but the test
 cost more per sample than it saved on these volumes; see BENCHMARKS.md.)
-The block flags are rebuilt with the TF or the data.
+The block flags are rebuilt with the TF or the data; the data's per-block
+bounds, which do not depend on the TF, are computed once per grid.
 
 Pre-integrated segments read the table at both ends, and the table's
 bilinear lookup may give opacity between two values where the TF has none,
@@ -81,9 +82,11 @@ def _block_extrema(values: np.ndarray, k: int):
     return mn, mx
 
 
-def _alpha_channel(tex) -> np.ndarray:
-    """The opacity channel of the pre-classified grid, as (Z, Y, X) float32 (no RGBA copy on the host)."""
-    return tex.channel_host(3)
+def data_bounds(grid: Grid, k: int = BLOCK):
+    """The data's per-block (min, max), computed once per grid (they do not depend on the TF)."""
+    if k not in grid.block_bounds:
+        grid.block_bounds[k] = _block_extrema(grid.data, k)
+    return grid.block_bounds[k]
 
 
 def _zero_corner(table) -> float:
@@ -115,17 +118,17 @@ def empty_blocks(grid: Grid, opts, lights=(), view=(0.0, 0.0, 1.0), k: int = BLO
     # stored extrema are the stored values of its extrema.
     stored = grid.texture.stored if grid.texture is not None else (lambda v: np.asarray(v, np.float64))
     if opts.tf is None:
-        _, mx = _block_extrema(grid.data, k)
+        _, mx = data_bounds(grid, k)
         return stored(mx) * grid.scale <= 0.0
     if opts.order == "preintegrated":
-        _, mx = _block_extrema(grid.data, k)
+        _, mx = data_bounds(grid, k)
         return stored(mx) <= _zero_corner(table)
     if opts.order == "pre":
         from .classify import classified_texture
 
-        _, mx = _block_extrema(_alpha_channel(classified_texture(grid, opts, lights, view)), k)
+        _, mx = _block_extrema(classified_texture(grid, opts, lights, view).channel_host(3), k)
         return mx <= 0.0
-    mn, mx = (stored(m) for m in _block_extrema(grid.data, k))
+    mn, mx = (stored(m) for m in data_bounds(grid, k))
     # float32 interpolation of values in [mn, mx] stays within a few ulps of
     # that range; a block of equal values (zeros, typically) interpolates exactly.
     margin = 5e-7 * np.maximum(np.abs(mx), np.abs(mn))

@@ -44,6 +44,8 @@ class Grid:
     _classified: dict = field(default_factory=dict, repr=False)
     skip_cache: dict = field(default_factory=dict, repr=False)
     _stored: dict = field(default_factory=dict, repr=False)
+    #: per-block (min, max) of the data, by block size (rcq.render.skip)
+    block_bounds: dict = field(default_factory=dict, repr=False)
     texture_format: str = "float32"
 
     @property
