@@ -102,8 +102,8 @@ the environment emitter is seen through the volume.
  * - empty_space_skipping
    - |bool|
    - Skip 8^3-voxel blocks where no sample can have opacity (a block walk
-     before the march, jumps within it); the image is bit for bit the same
-     (Default: true)
+     before the march drops each ray's leading and trailing empty space and
+     its longest gap); the image is bit for bit the same (Default: true)
  * - data_format
    - |string|
    - ``float32``, ``float16`` or ``uint8``: storage of the data grid; float16

@@ -96,9 +96,10 @@ class RaycastOptions:
             the data's range; see :mod:`rcq.render.lookup`).
         empty_space_skipping: skip blocks of 8^3 voxels where no sample can
             have opacity: a block walk before the march drops each ray's
-            leading and trailing empty space, and the march jumps over
-            empty blocks in between (exactly the same image; not for
-            ``preintegrated``; see :mod:`rcq.render.skip`).
+            leading and trailing empty space and jumps its longest empty
+            gap (exactly the same image; ``preintegrated``: leading and
+            trailing space only, below the table's zero corner; see
+            :mod:`rcq.render.skip`).
         jitter: offset each pixel sample's first sample by a random fraction
             of the step (from the scene's sampler).
         shadow_samples_per_voxel: rate of the shadow march of single
