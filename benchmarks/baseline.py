@@ -89,7 +89,7 @@ def lookup_ceiling(data: np.ndarray, res: int, steps: int):
     """
     import time
 
-    from rcq.render.lookup import DataLookup
+    from rcq.volume.lookup import DataLookup
 
     lookup = DataLookup(data, "float32")
     idx = dr.arange(mi.UInt32, res * res)

@@ -38,9 +38,9 @@ def main(argv=None) -> int:
 
     rcq.set_variant("llvm_ad_rgb")
     from rcq.analysis.plots import _plt
+    from rcq.io.scene import load_scene, render
     from rcq.optics.transfer import LinearTF, WindowTF
-    from rcq.render.preintegrate import PreintegrationTable
-    from rcq.scene import load_scene, render
+    from rcq.volume.preintegrate import PreintegrationTable
 
     def rmse(a, b):
         return float(np.sqrt(np.mean((a - b) ** 2)))

@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     import sys
 
     sys.path.insert(0, ROOT)
-    from rcq.scene import load_scene, render
+    from rcq.io.scene import load_scene, render
     from scenes import generate
 
     generate.ensure(["mni"])

@@ -23,7 +23,7 @@ The optical model is matched term by term:
   shaded models differ in more than precision.
 
 The reference is the float64 NumPy twin of rcq's march
-(:func:`rcq.render.march_ref.march_ref`) on the same pixel-centre rays, at
+(:func:`rcq.march.march_ref.march_ref`) on the same pixel-centre rays, at
 the same step, without early termination: it measures what precision,
 termination and table look-ups cost, not the (shared) sampling error. VTK
 reads its image back from the frame buffer in 8 bits; rcq's float image is
@@ -150,8 +150,8 @@ def reference_image(scene, res: int, chunk: int = 32768):
     """float64 twin of raycast on the pixel-centre rays, same step, no early termination."""
     import numpy as np
 
-    from rcq.render.lights import scene_lights, view_direction
-    from rcq.render.march_ref import march_ref
+    from rcq.march.lights import scene_lights, view_direction
+    from rcq.march.march_ref import march_ref
 
     renderer = scene.integrator().renderer
     grid = renderer.grid(scene)

@@ -2,7 +2,7 @@
 
 No options. It renders ``L_env * exp(-tau)`` per camera ray, with the
 optical depth tau integrated exactly (float64) through the gridvolume's
-trilinear interpolant (:mod:`rcq.analysis.reference`): no sampling error
+trilinear interpolant (:mod:`rcq.march.exact`): no sampling error
 along the ray, the same pixel sampling as any other integrator given the
 same sampler and seed. Only for absorption-only scenes (emission is not
 modelled); other shapes are not drawn.
@@ -14,9 +14,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.analysis.reference import optical_depth_exact
 from rcq.errors import OptionError
-from rcq.render.volume import find_grid
+from rcq.march.exact import optical_depth_exact
+from rcq.volume.grid import find_grid
 
 _CLASSES: dict = {}
 

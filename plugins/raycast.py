@@ -1,6 +1,6 @@
 """The ``raycast`` integrator plugin: XML properties in, typed options out.
 
-No numerics live here; see :mod:`rcq.render`.
+No numerics live here; see :mod:`rcq.renderer`.
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import mitsuba as mi
 from rcq.errors import OptionError
 from rcq.optics import transfer
 from rcq.optics.shade import Phong
-from rcq.render.integrate import VolumeRenderer
-from rcq.render.options import RaycastOptions
+from rcq.options import RaycastOptions
+from rcq.renderer import VolumeRenderer
 
 DOC = r"""
 Emission-absorption ray casting through a scene's grid volume (rcq).

@@ -5,15 +5,15 @@ then registers the ``raycast`` integrator for the current Mitsuba variant and
 again after every later ``mi.set_variant``.
 """
 
-from . import backend as _backend
+from rcq import backend as _backend
 
 _backend.configure_llvm()
 
 import mitsuba as _mi  # noqa: E402  (must follow configure_llvm)
 
-from .errors import BackendError, OptionError, RcqError, SceneError  # noqa: E402
-from .optics.sequences import composite, composite_int_ref, composite_ref  # noqa: E402
-from .registry import register  # noqa: E402
+from rcq.errors import BackendError, OptionError, RcqError, SceneError  # noqa: E402
+from rcq.optics.sequences import composite, composite_int_ref, composite_ref  # noqa: E402
+from rcq.registry import register  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -23,7 +23,7 @@ import glob
 import os
 import re
 
-from .errors import BackendError
+from rcq.errors import BackendError
 
 #: Oldest libLLVM version known not to abort Dr.Jit 1.5 (15 aborts, 16 is
 #: untested, 19 is verified).

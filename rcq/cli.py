@@ -28,7 +28,7 @@ def _defines(pairs) -> dict:
 
 def _friendly(exc: BaseException) -> str:
     """The most useful line of an error, digging into Mitsuba's wrapped ones."""
-    from .errors import RcqError
+    from rcq.errors import RcqError
 
     seen, visited = exc, set()
     while seen is not None and id(seen) not in visited:  # chains can loop
@@ -45,8 +45,8 @@ def _friendly(exc: BaseException) -> str:
 
 def cmd_render(args) -> int:
     import rcq
-    from rcq import io
-    from rcq.scene import load_scene, render
+    from rcq.io import images as io
+    from rcq.io.scene import load_scene, render
 
     rcq.set_variant(args.variant)
     scene = load_scene(args.scene, **_defines(args.define))

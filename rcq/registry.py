@@ -16,7 +16,7 @@ def _register_current() -> None:
     variant = mi.variant()
     if variant is None or not variant.startswith(("llvm_", "cuda_")):
         return  # raycast is a Dr.Jit kernel: JIT variants only
-    from .plugins import exact, raycast
+    from rcq.plugins import exact, raycast
 
     mi.register_integrator("raycast", raycast.create)
     mi.register_integrator("rcq_exact", exact.create)

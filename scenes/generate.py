@@ -149,7 +149,7 @@ GRIDS = {
 
 def write_all(out_dir: str = DATA, names=None, quiet=False) -> list[str]:
     sys.path.insert(0, os.path.dirname(HERE))
-    from rcq.volfile import write_vol
+    from rcq.io.volfile import write_vol
 
     os.makedirs(out_dir, exist_ok=True)
     paths = []

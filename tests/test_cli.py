@@ -7,7 +7,7 @@ import sys
 import numpy as np
 
 from rcq import cli, io
-from rcq.scene import load_scene, render
+from rcq.io.scene import load_scene, render
 from tests.conftest import ROOT, scene_path
 
 

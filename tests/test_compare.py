@@ -8,8 +8,8 @@ import pytest
 
 from rcq import cli
 from rcq.analysis.compare import time_to_reach
-from rcq.analysis.reference import optical_depth_brute, optical_depth_exact
-from rcq.render.volume import find_grid
+from rcq.march.exact import optical_depth_brute, optical_depth_exact
+from rcq.volume.grid import find_grid
 from tests.conftest import grid_scene, scene_path
 
 
@@ -68,7 +68,7 @@ def test_compare_refuses_what_volpath_cannot_render(tmp_path, capsys):
 @pytest.mark.parametrize("phase", [{"type": "rayleigh"}])
 def test_unsupported_phase_function_is_refused(phase):
     from rcq.errors import SceneError
-    from rcq.scene import render
+    from rcq.io.scene import render
 
     d = grid_scene(np.ones((4, 4, 4)), albedo=0.5)
     d["cube"]["interior"]["phase"] = phase

@@ -13,7 +13,7 @@ import pytest
 
 from rcq import cli, io
 from rcq.errors import SceneError
-from rcq.volfile import HEADER, check_vol, write_vol
+from rcq.io.volfile import HEADER, check_vol, write_vol
 from tests.conftest import ROOT, grid_scene, scene_path
 
 
@@ -48,7 +48,7 @@ def test_negative_values_in_physical_mode_warn_and_clamp():
     data = np.full((4, 4, 4), 0.5, np.float32)
     data[0, 0, 0] = -3.0
     scene = mi.load_dict(grid_scene(data, env=[1, 1, 1]))
-    from rcq.scene import render
+    from rcq.io.scene import render
 
     with pytest.warns(UserWarning, match="negative values .* clamps extinction at 0"):
         img = render(scene)

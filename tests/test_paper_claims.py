@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from rcq.scene import load_scene, render
+from rcq.io.scene import load_scene, render
 from tests.conftest import scene_path
 
 

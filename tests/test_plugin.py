@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import rcq
-from rcq.scene import load_scene, render
+from rcq.io.scene import load_scene, render
 from tests.conftest import grid_scene, scene_path
 
 

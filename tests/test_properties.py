@@ -11,9 +11,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import rcq
+from rcq.march.march_ref import goss_or_trilinear_ref
 from rcq.optics import opacity as op
-from rcq.render.classify import pre_classifier
-from rcq.render.march_ref import goss_or_trilinear_ref
+from rcq.volume.classify import pre_classifier
 
 SPECIAL_ALPHA = [0.0, 1.0, 1e-12, 1e-9, 1.0 - 1e-7, 0.5, 0.0625]
 alphas = st.one_of(st.sampled_from(SPECIAL_ALPHA), st.floats(0.0, 1.0, allow_nan=False, width=32))

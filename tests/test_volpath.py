@@ -13,7 +13,7 @@ import pytest
 
 from rcq.analysis.batches import render_batches
 from rcq.analysis.stats import agreement
-from rcq.scene import load_scene
+from rcq.io.scene import load_scene
 from tests.conftest import scene_path
 
 RES = 24

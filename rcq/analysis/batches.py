@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..scene import render
+from rcq.io.scene import render
 
 
 def render_batches(scene, integrator, batches: int, spp: int, seed0: int = 0) -> np.ndarray:

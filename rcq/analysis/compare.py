@@ -35,11 +35,11 @@ import time
 import mitsuba as mi
 import numpy as np
 
-from .. import io
-from ..errors import OptionError
-from ..scene import load_scene, render
-from .batches import render_batches
-from .stats import agreement
+from rcq.analysis.batches import render_batches
+from rcq.analysis.stats import agreement
+from rcq.errors import OptionError
+from rcq.io import images as io
+from rcq.io.scene import load_scene, render
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 SPP_SWEEP = (4, 16, 64, 256, 1024)
@@ -64,7 +64,7 @@ def sample_bound(scene, grid) -> float:
     irradiance (plus the environment). One sample moves a pixel's mean of N
     samples by at most this over N: the floor of the agreement test.
     """
-    from ..render.lights import scene_lights
+    from rcq.march.lights import scene_lights
 
     bound = 0.0
     env = scene.environment()
@@ -144,7 +144,7 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     """See the module docstring. ``raycast_options`` (dict) change the raycast
     of the agreement check, e.g. ``{"opacity_correction": False,
     "samples_per_voxel": 4.0}`` to show that the check catches a wrong one."""
-    from .plots import speed_vs_error_plot, t_image_plot
+    from rcq.analysis.plots import speed_vs_error_plot, t_image_plot
 
     os.makedirs(out_dir, exist_ok=True)
     defines = {"res": str(res), **(defines or {})}

@@ -20,8 +20,8 @@ from dataclasses import asdict, dataclass
 import mitsuba as mi
 import numpy as np
 
-from .. import io
-from ..scene import load_scene, render
+from rcq.io import images as io
+from rcq.io.scene import load_scene, render
 
 DOUBLING = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
 

@@ -18,7 +18,7 @@ def _plt():
 
 def _save(fig, path, dpi: int = 100) -> None:
     """Lay out, write atomically as PNG, and close."""
-    from .. import io
+    from rcq.io import images as io
 
     fig.tight_layout()
     with io.atomic_path(path, ".png") as tmp:
@@ -32,7 +32,7 @@ def contact_sheet(result, images: dict, path: str) -> None:
     Beneath each row of images, its differences to the previous column
     (scaled x32, so that 1/255 shows as 1/8 of white).
     """
-    from .. import io
+    from rcq.io import images as io
 
     plt = _plt()
     first_name, first_vals = result.params[0]
@@ -84,7 +84,7 @@ def error_vs_bits_plot(curves: dict, path: str) -> None:
 
 def image_strip(images, titles, path: str, columns: int | None = None, linear=None) -> None:
     """A grid of images with titles; ``linear[i]``: show image i as is (no sRGB)."""
-    from .. import io
+    from rcq.io import images as io
 
     plt = _plt()
     n = len(images)

@@ -29,8 +29,8 @@ import os
 
 import numpy as np
 
-from .. import io
-from ..scene import load_scene, render
+from rcq.io import images as io
+from rcq.io.scene import load_scene, render
 
 LSB = 1.0 / 255.0
 
@@ -50,7 +50,7 @@ def _save_csv(path, header, rows):
 
 def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: float = 1.0,
                   progress=print) -> dict:
-    from .plots import error_vs_bits_plot, image_strip
+    from rcq.analysis.plots import error_vs_bits_plot, image_strip
 
     os.makedirs(out_dir, exist_ok=True)
     results: dict = {"scene": scene_path, "f": f, "unit": "8-bit LSB (1/255)"}

@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
-from .. import io
-from ..scene import load_scene, render
+from rcq.io import images as io
+from rcq.io.scene import load_scene, render
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SCENES = os.path.join(os.path.dirname(os.path.dirname(HERE)), "scenes")
@@ -51,7 +51,7 @@ class Study:
 
     # -- helpers -----------------------------------------------------------
     def strip(self, name, images, titles, columns=None, linear=None):
-        from .plots import image_strip
+        from rcq.analysis.plots import image_strip
 
         image_strip(images, titles, os.path.join(self.out, name), columns=columns, linear=linear)
         return name
@@ -64,7 +64,7 @@ class Study:
 
     # -- sections ----------------------------------------------------------
     def sampling(self):
-        from .convergence import f_max
+        from rcq.analysis.convergence import f_max
 
         rates = [0.5, 1, 2, 4, 8] if self.quick else [0.5, 1, 2, 4, 8, 16, 32]
         res = self.res
@@ -86,7 +86,7 @@ class Study:
                    "order yes, values differ" if (fp is not None and (fq is None or fq > fp)) else "no")
 
     def thin_window(self):
-        from .convergence import coverage
+        from rcq.analysis.convergence import coverage
 
         res = self.res
         rates = [0.5, 1, 2, 4]
@@ -119,7 +119,7 @@ class Study:
                    "yes" if half[0.5] > 0.9 * cov[0.5] and half[1] > 0.9 * cov[1] else "no")
 
     def view(self):
-        from .convergence import flicker, orbit
+        from rcq.analysis.convergence import flicker, orbit
 
         res = self.res
         angles = list(range(0, 91, 30 if self.quick else 10))
@@ -134,7 +134,7 @@ class Study:
                 imgs.append(render(scene))
                 titles.append(f"{o}, {a} deg")
         name = self.strip("view.png", imgs, titles, columns=4)
-        from .plots import flicker_plot
+        from rcq.analysis.plots import flicker_plot
 
         curve = "flicker.png"
         flicker_plot(fl, os.path.join(self.out, curve))
@@ -148,7 +148,7 @@ class Study:
                    "yes" if fl["post"]["flicker"] > 5 * fl["pre"]["flicker"] else "no")
 
     def precision(self):
-        from .precision_study import run_precision
+        from rcq.analysis.precision_study import run_precision
 
         sub = os.path.join(self.out, "precision")
         res = run_precision(_scene("fog.xml"), sub, quick=self.quick, progress=lambda line: None)
@@ -225,7 +225,7 @@ class Study:
                      {"seconds": times, "res": res})
 
     def preintegration(self):
-        from .plots import rate_error_plot
+        from rcq.analysis.plots import rate_error_plot
 
         res = self.res
         rates = [0.5, 1, 2, 4, 8]
@@ -241,7 +241,7 @@ class Study:
                      [(name, "")], {"rates": rates, "rmse": curves})
 
     def volpath(self):
-        from .compare import run_compare
+        from rcq.analysis.compare import run_compare
 
         sub = os.path.join(self.out, "compare")
         res = run_compare(_scene("absorb.xml"), sub, res=24 if self.quick else 48, quick=self.quick,

@@ -32,10 +32,10 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from .. import io
-from ..errors import OptionError
-from ..render.options import RaycastOptions
-from ..scene import load_scene, render
+from rcq.errors import OptionError
+from rcq.io import images as io
+from rcq.io.scene import load_scene, render
+from rcq.options import RaycastOptions
 
 OPTION_NAMES = {f.name for f in fields(RaycastOptions)} - {"tf", "phong"}
 
@@ -146,7 +146,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         result.records.append(record)
     _add_differences(result, images, combos, out_dir)
     _write_tables(result, out_dir)
-    from .plots import contact_sheet
+    from rcq.analysis.plots import contact_sheet
 
     contact_sheet(result, images, os.path.join(out_dir, "contact_sheet.png"))
     return result

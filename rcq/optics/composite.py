@@ -34,7 +34,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .opacity import TAU_MAX, one_minus_exp
+from rcq.optics.opacity import TAU_MAX, one_minus_exp
 
 
 def kahan_add(s, err, x):

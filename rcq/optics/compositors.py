@@ -25,9 +25,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import fixedpoint as fx
-from .composite import FrontToBack, ftb_step, kahan_add
-from .opacity import one_minus_exp
+from rcq.optics import fixedpoint as fx
+from rcq.optics.composite import FrontToBack, ftb_step, kahan_add
+from rcq.optics.opacity import one_minus_exp
 
 COMPOSITINGS = ("front_to_back", "back_to_front")
 

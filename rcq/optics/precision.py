@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 
-from ..errors import OptionError
+from rcq.errors import OptionError
 
 
 def check(epsilon: float, f: float) -> None:

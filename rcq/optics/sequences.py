@@ -14,10 +14,10 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..errors import OptionError
-from . import fixedpoint as fx
-from .compositors import COMPOSITINGS, make
-from .opacity import neg_log1m
+from rcq.errors import OptionError
+from rcq.optics import fixedpoint as fx
+from rcq.optics.compositors import COMPOSITINGS, make
+from rcq.optics.opacity import neg_log1m
 
 
 def _check(colors, alphas, background, compositing, accumulation_bits, rounding):
@@ -135,7 +135,7 @@ def composite_int_ref(colors, alphas, background=None, *, compositing: str = "fr
     a32 = a.astype(np.float32)
     # The kernel turns alpha into tau and back (neg_log1m, one_minus_exp) in
     # float32 before quantizing: reproduce that exactly with the kernels.
-    from .opacity import one_minus_exp
+    from rcq.optics.opacity import one_minus_exp
 
     a_used = np.array(one_minus_exp(dr.minimum(neg_log1m(mi.Float(a32.ravel())), 1e6)),
                       dtype=np.float64).reshape(a.shape)

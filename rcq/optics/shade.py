@@ -31,7 +31,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..errors import OptionError
+from rcq.errors import OptionError
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,7 @@ def gradient(tex, p, resolution, A, with_value: bool = False):
 
     ``resolution`` is (X, Y, Z); ``A`` the 3x3 world-to-unit-cube matrix
     (rows), as nested Python floats. A lookup with ``eval_gradient``
-    (:class:`rcq.render.lookup.DataLookup`) gives value and differences from
+    (:class:`rcq.volume.lookup.DataLookup`) gives value and differences from
     one shared stencil; any other texture is looked up six times. With
     ``with_value``: ``(value, gradient)``.
     """
@@ -110,7 +110,7 @@ def gradient(tex, p, resolution, A, with_value: bool = False):
 
 def gradient_ref(data, u, A):
     """float64 twin of :func:`gradient` (``data`` (Z, Y, X), ``u`` (..., 3))."""
-    from ..render.volume import trilinear_ref
+    from rcq.volume.grid import trilinear_ref
 
     Z, Y, X = data.shape
     res = (X, Y, Z)

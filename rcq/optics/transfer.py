@@ -34,7 +34,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..errors import OptionError
+from rcq.errors import OptionError
 
 
 def _check_unit(name: str, values) -> np.ndarray:

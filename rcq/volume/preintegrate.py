@@ -46,7 +46,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..optics.opacity import neg_log1m, one_minus_exp
+from rcq.optics.opacity import neg_log1m, one_minus_exp
 
 
 @dr.syntax

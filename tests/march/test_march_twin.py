@@ -4,12 +4,12 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from rcq.march.march import _local_ray, march, unit_box_interval
+from rcq.march.march_ref import march_ref, unit_box_interval_ref
 from rcq.optics.shade import Light
 from rcq.optics.transfer import LevoyTF, LinearTF, WindowTF
-from rcq.render.march import _local_ray, march, unit_box_interval
-from rcq.render.march_ref import march_ref, unit_box_interval_ref
-from rcq.render.options import RaycastOptions
-from rcq.render.volume import find_grid
+from rcq.options import RaycastOptions
+from rcq.volume.grid import find_grid
 from tests.conftest import grid_scene
 
 
@@ -164,8 +164,8 @@ def test_interpolation_twin_on_random_neighbourhoods(rng, interpolation):
     Includes cells whose eight opacities are all 0 (no division by zero:
     colour 0, opacity 0) and cells with a single opaque corner.
     """
-    from rcq.render.classify import pre_classifier
-    from rcq.render.march_ref import goss_or_trilinear_ref
+    from rcq.march.march_ref import goss_or_trilinear_ref
+    from rcq.volume.classify import pre_classifier
 
     rgba = rng.uniform(0, 1, (2, 2, 2, 4))
     rgba[..., 3] = np.where(rng.uniform(size=(2, 2, 2)) < 0.5, 0.0, rgba[..., 3])

@@ -7,7 +7,7 @@ import pytest
 
 from rcq.analysis.kernels import largest
 from rcq.errors import OptionError, SceneError
-from rcq.scene import render
+from rcq.io.scene import render
 from tests.conftest import grid_scene
 
 BG = [0.1, 0.2, 0.3]
@@ -68,7 +68,7 @@ def test_unused_options_cost_nothing_in_the_kernel():
     phong = _kernel(scene(**tf, shading="phong"))
     # A trilinear lookup is 8 gathers; shading reads the central differences'
     # stencil: the cell's 8 voxels plus 8 beyond it on each side along each
-    # axis, 24 more gathers (rcq.render.lookup), none of them there without it.
+    # axis, 24 more gathers (rcq.volume.lookup), none of them there without it.
     assert phong["gathers"] - none["gathers"] >= 3 * 8
     assert none["gathers"] < 3 * 8
     # A 2D TF (value x gradient magnitude) gets its gradient even unshaded:
@@ -107,8 +107,8 @@ def test_shading_errors():
 
 
 def test_pre_classified_grid_is_built_once_per_tf():
+    from rcq.io.scene import load_scene
     from rcq.optics.transfer import WindowTF
-    from rcq.scene import load_scene
     from tests.conftest import scene_path
 
     scene = load_scene(scene_path("iso.xml"), order="pre", res="8")

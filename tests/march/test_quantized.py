@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from rcq.render.classify import classify_voxels, classify_voxels_ref
-from rcq.render.options import RaycastOptions
-from rcq.scene import load_scene, render
+from rcq.io.scene import load_scene, render
+from rcq.options import RaycastOptions
+from rcq.volume.classify import classify_voxels, classify_voxels_ref
 from tests.conftest import scene_path
 
 

@@ -41,7 +41,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..errors import OptionError
+from rcq.errors import OptionError
 
 DATA_FORMATS = ("float32", "float16", "uint8")
 PAD = 3

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from rcq.analysis.batches import render_batches
-from rcq.analysis.reference import optical_depth_exact
 from rcq.analysis.stats import agreement
-from rcq.render import scatter
-from rcq.render.volume import find_grid
-from rcq.scene import load_scene
+from rcq.io.scene import load_scene
+from rcq.march import scatter
+from rcq.march.exact import optical_depth_exact
+from rcq.volume.grid import find_grid
 from tests.conftest import grid_scene, scene_path
 
 

@@ -22,14 +22,14 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..optics import compositors
-from ..optics.opacity import neg_log1m
-from .classify import make_classifier
-from .options import RaycastOptions
-from .preintegrate import table_for
-from .scatter import make_source
-from .skip import occupied_interval, skipper_for
-from .volume import Grid
+from rcq.march.scatter import make_source
+from rcq.march.skip import occupied_interval, skipper_for
+from rcq.optics import compositors
+from rcq.optics.opacity import neg_log1m
+from rcq.options import RaycastOptions
+from rcq.volume.classify import make_classifier
+from rcq.volume.grid import Grid
+from rcq.volume.preintegrate import table_for
 
 
 def unit_box_interval(a, b):
@@ -72,7 +72,7 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     and ``T`` the transmittance; back to front, ``C`` starts from
     ``background`` (``mi.Color3f``) and includes it, and ``T`` is None.
     ``scatter`` = ``(albedo, g)`` adds single scattering of ``lights`` in
-    physical mode (:mod:`rcq.render.scatter`).
+    physical mode (:mod:`rcq.march.scatter`).
 
     ``lights`` (:class:`~rcq.optics.shade.Light`) shade the samples when
     ``opts.shading`` asks for it; ``view`` is the direction towards the

@@ -4,8 +4,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.io.scene import load_scene, render
 from rcq.optics.transfer import LinearTF
-from rcq.scene import load_scene, render
 from tests.conftest import scene_path
 
 

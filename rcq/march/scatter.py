@@ -29,7 +29,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .volume import Grid
+from rcq.volume.grid import Grid
 
 INV_4PI = 1.0 / (4.0 * math.pi)
 
@@ -51,7 +51,7 @@ def hg_ref(cos_theta, g: float):
 @dr.syntax
 def shadow_transmittance(grid: Grid, x, w, t_max, dt, M):
     """exp(-scale * sum sigma * len) from world points x along unit w, up to t_max."""
-    from .march import unit_box_interval
+    from rcq.march.march import unit_box_interval
 
     a = M @ mi.Point3f(x)
     b = M @ mi.Vector3f(w)

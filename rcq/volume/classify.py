@@ -23,10 +23,10 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..optics.shade import blinn_phong, blinn_phong_ref, gradient, gradient_ref
-from .lookup import PAD, ChannelLookup
-from .options import RaycastOptions
-from .volume import Grid
+from rcq.optics.shade import blinn_phong, blinn_phong_ref, gradient, gradient_ref
+from rcq.options import RaycastOptions
+from rcq.volume.grid import Grid
+from rcq.volume.lookup import PAD, ChannelLookup
 
 
 def _matrix3(grid: Grid):
@@ -121,7 +121,7 @@ def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view, pad: int = 0
     """(Z, Y, X, 4) RGBA of every voxel (opacity-weighted colour for Goss), a tensor.
 
     With ``pad`` > 0: the flat array of the grid padded by ``pad`` voxels on
-    every side (border voxels repeated), for :class:`~rcq.render.lookup.ChannelLookup`.
+    every side (border voxels repeated), for :class:`~rcq.volume.lookup.ChannelLookup`.
     """
     u, x = _voxel_points(grid, pad)
     tex = grid.texture
@@ -174,7 +174,7 @@ def classify_voxels_ref(grid: Grid, opts: RaycastOptions, lights, view) -> np.nd
 def classified_texture(grid: Grid, opts: RaycastOptions, lights, view):
     """The pre-classified grid as a 4-channel lookup, cached on ``grid``.
 
-    16 bytes per voxel, padded like the data grid (:mod:`rcq.render.lookup`);
+    16 bytes per voxel, padded like the data grid (:mod:`rcq.volume.lookup`);
     one grid is kept (a 512^3 RGBA grid is 2 GiB).
     """
     key = json.dumps(

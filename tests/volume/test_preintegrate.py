@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from rcq.errors import OptionError
+from rcq.io.scene import load_scene, render
 from rcq.optics.transfer import LinearTF, WindowTF
-from rcq.render.options import RaycastOptions
-from rcq.render.preintegrate import PreintegrationTable, build_table, segment_ref
-from rcq.scene import load_scene, render
+from rcq.options import RaycastOptions
+from rcq.volume.preintegrate import PreintegrationTable, build_table, segment_ref
 from tests.conftest import scene_path
 
 M = 64  # the construction's sub-segments

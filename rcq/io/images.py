@@ -13,7 +13,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from .errors import RcqError
+from rcq.errors import RcqError
 
 
 @contextmanager

@@ -14,7 +14,7 @@ import struct
 
 import numpy as np
 
-from .errors import SceneError
+from rcq.errors import SceneError
 
 HEADER = struct.Struct("<3sBiiiii6f")
 

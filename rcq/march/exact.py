@@ -25,8 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..render.march_ref import unit_box_interval_ref
-from ..render.volume import Grid, trilinear_ref
+from rcq.march.march_ref import unit_box_interval_ref
+from rcq.volume.grid import Grid, trilinear_ref
 
 _G = 1.0 / np.sqrt(3.0)
 

@@ -5,10 +5,10 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from rcq.render.options import RaycastOptions
-from rcq.render.skip import _block_extrema, empty_blocks
-from rcq.render.volume import find_grid
-from rcq.scene import load_scene, render
+from rcq.io.scene import load_scene, render
+from rcq.march.skip import _block_extrema, empty_blocks
+from rcq.options import RaycastOptions
+from rcq.volume.grid import find_grid
 from tests.conftest import grid_scene, scene_path
 
 
@@ -78,9 +78,9 @@ def test_blocks_are_conservative_for_the_window():
 
 
 def test_preintegrated_zero_corner_is_tight_and_safe(rng):
+    from rcq.march.skip import _zero_corner
     from rcq.optics.transfer import LinearTF
-    from rcq.render.preintegrate import PreintegrationTable
-    from rcq.render.skip import _zero_corner
+    from rcq.volume.preintegrate import PreintegrationTable
 
     tf = LinearTF(np.array([[0, 0, 0, 0, 0], [0.3, 0, 0, 0, 0], [1, 1, 1, 1, 0.8]]))
     table = PreintegrationTable(tf, 0.0, 1.0, 256, 0.5)

@@ -1,4 +1,4 @@
-"""float64 NumPy twin of :func:`rcq.render.march.march`.
+"""float64 NumPy twin of :func:`rcq.march.march.march`.
 
 Written as plainly as possible: the same segments (midpoint samples, the
 last segment shorter), the same lookup conventions (:func:`trilinear_ref`),
@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..optics.shade import gradient_ref
-from .classify import classify_shade_ref, classify_voxels_ref
-from .options import RaycastOptions
-from .volume import Grid, trilinear_ref
+from rcq.optics.shade import gradient_ref
+from rcq.options import RaycastOptions
+from rcq.volume.classify import classify_shade_ref, classify_voxels_ref
+from rcq.volume.grid import Grid, trilinear_ref
 
 
 def unit_box_interval_ref(a: np.ndarray, b: np.ndarray):
@@ -38,7 +38,7 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
     Args:
         grid: the volume (data, to_local, voxel length, scale).
         o, d: (N, 3) world-space ray origins and unit directions.
-        lights, view: as for :func:`rcq.render.march.march`.
+        lights, view: as for :func:`rcq.march.march.march`.
     """
     data, to_local, voxel_length, scale = grid.stored_data(), grid.to_local, grid.voxel_length, grid.scale
     o = np.asarray(o, dtype=np.float64)

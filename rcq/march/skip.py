@@ -41,7 +41,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .volume import Grid
+from rcq.volume.grid import Grid
 
 BLOCK = 8
 
@@ -124,7 +124,7 @@ def empty_blocks(grid: Grid, opts, lights=(), view=(0.0, 0.0, 1.0), k: int = BLO
         _, mx = data_bounds(grid, k)
         return stored(mx) <= _zero_corner(table)
     if opts.order == "pre":
-        from .classify import classified_texture
+        from rcq.volume.classify import classified_texture
 
         _, mx = _block_extrema(classified_texture(grid, opts, lights, view).channel_host(3), k)
         return mx <= 0.0

@@ -4,7 +4,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.render.volume import Grid, find_grid, trilinear_ref
+from rcq.volume.grid import Grid, find_grid, trilinear_ref
 from tests.conftest import grid_scene
 
 

@@ -12,7 +12,7 @@ import os
 import mitsuba as mi
 import numpy as np
 
-from .errors import OptionError, SceneError
+from rcq.errors import OptionError, SceneError
 
 
 def _unwrap(exc: Exception) -> Exception:
@@ -50,7 +50,7 @@ def volume_files(path: str, defaults: dict) -> list[str]:
 
 def load_scene(path: str, **defaults):
     """``mi.load_file`` with checks first (the file, its ``.vol`` grids) and clean errors."""
-    from .volfile import check_vol
+    from rcq.io.volfile import check_vol
 
     if not os.path.isfile(path):
         raise SceneError(f"scene file {path!r} does not exist")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import mitsuba as mi
 import numpy as np
 
-from ..errors import SceneError
-from ..optics.shade import Light
+from rcq.errors import SceneError
+from rcq.optics.shade import Light
 
 
 def _rgb(value) -> tuple:

@@ -26,7 +26,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..errors import SceneError
+from rcq.errors import SceneError
 
 
 @dataclass
@@ -44,7 +44,7 @@ class Grid:
     _classified: dict = field(default_factory=dict, repr=False)
     skip_cache: dict = field(default_factory=dict, repr=False)
     _stored: dict = field(default_factory=dict, repr=False)
-    #: per-block (min, max) of the data, by block size (rcq.render.skip)
+    #: per-block (min, max) of the data, by block size (rcq.march.skip)
     block_bounds: dict = field(default_factory=dict, repr=False)
     texture_format: str = "float32"
 
@@ -74,9 +74,9 @@ class Grid:
         return float(self.voxel_size.min())
 
     def make_texture(self, data_format: str = "float32"):
-        """The data lookup (:class:`rcq.render.lookup.DataLookup`): ``float32``
+        """The data lookup (:class:`rcq.volume.lookup.DataLookup`): ``float32``
         (exact), ``float16`` (half the memory) or ``uint8`` (a quarter)."""
-        from .lookup import PAD, DataLookup
+        from rcq.volume.lookup import PAD, DataLookup
 
         self.texture = None  # free the old storage before the new one is made
 
@@ -108,7 +108,7 @@ class Grid:
 
     @property
     def classified(self) -> dict:
-        """Cache of pre-classified textures (see :mod:`rcq.render.classify`)."""
+        """Cache of pre-classified textures (see :mod:`rcq.volume.classify`)."""
         return self._classified
 
 
@@ -134,7 +134,7 @@ def _parse_to_local(desc: str) -> np.ndarray:
 def _check_memory(shape) -> None:
     """Refuse a grid whose copies (rcq's array, texture, a pre-classified grid)
     would not fit in the available memory, before making them."""
-    from ..volfile import available_memory
+    from rcq.io.volfile import available_memory
 
     voxels = int(np.prod(shape[:3]))
     need = voxels * (4 * 2 + 16)

@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from ..errors import OptionError
-from ..optics.shade import Phong
-from ..optics.transfer import TransferFunction
+from rcq.errors import OptionError
+from rcq.optics.shade import Phong
+from rcq.optics.transfer import TransferFunction
 
 ORDERS = ("post", "pre", "preintegrated")
 INTERPOLATIONS = ("trilinear", "goss")
@@ -89,17 +89,17 @@ class RaycastOptions:
         preintegration_table: N, the resolution of the N x N pre-integration
             table (``order="preintegrated"``), 16 to 4096, or 0 (auto: a
             power of two with 12 entries across the TF's narrowest feature,
-            256 to 4096; see :func:`rcq.render.preintegrate.auto_resolution`).
+            256 to 4096; see :func:`rcq.volume.preintegrate.auto_resolution`).
         data_format: ``"float32"``, ``"float16"`` or ``"uint8"``: how the
             data grid is stored (float16 halves its memory, rounding values
             to 11 significant bits; uint8 quarters it, with 256 levels over
-            the data's range; see :mod:`rcq.render.lookup`).
+            the data's range; see :mod:`rcq.volume.lookup`).
         empty_space_skipping: skip blocks of 8^3 voxels where no sample can
             have opacity: a block walk before the march drops each ray's
             leading and trailing empty space and jumps its longest empty
             gap (exactly the same image; ``preintegrated``: leading and
             trailing space only, below the table's zero corner; see
-            :mod:`rcq.render.skip`).
+            :mod:`rcq.march.skip`).
         jitter: offset each pixel sample's first sample by a random fraction
             of the step (from the scene's sampler).
         shadow_samples_per_voxel: rate of the shadow march of single

@@ -12,11 +12,11 @@ import warnings
 import drjit as dr
 import mitsuba as mi
 
-from ..errors import OptionError, SceneError
-from .lights import scene_lights, view_direction
-from .march import march
-from .options import RaycastOptions
-from .volume import Grid, find_grid
+from rcq.errors import OptionError, SceneError
+from rcq.march.lights import scene_lights, view_direction
+from rcq.march.march import march
+from rcq.options import RaycastOptions
+from rcq.volume.grid import Grid, find_grid
 
 
 def _to_color(spec):

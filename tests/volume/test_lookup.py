@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from rcq.errors import OptionError
+from rcq.io.scene import render
 from rcq.optics.shade import gradient, gradient_ref
-from rcq.render.lookup import DATA_FORMATS, DataLookup
-from rcq.render.volume import trilinear_ref
-from rcq.scene import render
+from rcq.volume.grid import trilinear_ref
+from rcq.volume.lookup import DATA_FORMATS, DataLookup
 from tests.conftest import grid_scene
 
 

@@ -1,0 +1,1 @@
+"""The ray machinery: intervals, segments, skipping, the march, single scattering, twins."""
