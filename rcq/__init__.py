@@ -13,7 +13,7 @@ import mitsuba as _mi  # noqa: E402  (must follow configure_llvm)
 
 from rcq.errors import BackendError, OptionError, RcqError, SceneError  # noqa: E402
 from rcq.optics.sequences import composite, composite_int_ref, composite_ref  # noqa: E402
-from rcq.registry import register  # noqa: E402
+from rcq.plugins import register  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -1,4 +1,13 @@
-"""The typed, validated option set of the ``raycast`` integrator.
+"""The ``raycast`` integrator's options, each declared once.
+
+:data:`OPTIONS` holds every option: its XML name, type, default, allowed
+values or range and one line of documentation. Everything else is derived
+from it: the XML parsing and the unknown-option check
+(:meth:`RaycastOptions.parse`), ``set_options`` (:meth:`RaycastOptions.with_`),
+the plugin's ``.. pluginparameters::`` table (:func:`plugin_table`), the
+README's option table (:func:`markdown_table`; a test keeps the README equal
+to it) and the keys of the caches that depend on options
+(:meth:`RaycastOptions.key`, from each option's ``affects``).
 
 Everything the kernel branches on is a plain Python value here, so the
 branch is taken while tracing and the compiled kernel holds only the work
@@ -7,211 +16,279 @@ the options call for.
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+
+import numpy as np
 
 from rcq.errors import OptionError
+from rcq.optics import transfer
+from rcq.optics.compositors import COMPOSITINGS
+from rcq.optics.fixedpoint import ROUNDINGS
 from rcq.optics.shade import Phong
-from rcq.optics.transfer import TransferFunction
 
 ORDERS = ("post", "pre", "preintegrated")
 INTERPOLATIONS = ("trilinear", "goss")
 SHADINGS = ("none", "phong")
-COMPOSITINGS = ("front_to_back", "back_to_front")
-ROUNDINGS = ("nearest", "truncate")
 ALPHA_ENCODINGS = ("linear", "sqrt")
-F_MIN, F_MAX = 0.5, 64.0
+DATA_FORMATS = ("float32", "float16", "uint8")
+TF_KINDS = ("none", "linear", "window", "levoy")
 
-
-def _choice(name: str, value, allowed) -> str:
-    if value not in allowed:
-        raise OptionError(
-            f"raycast: '{name}' must be one of {', '.join(repr(a) for a in allowed)} (got {value!r})"
-        )
-    return value
-
-
-def _number(name: str, value, lo: float, hi: float, *, lo_open=False, what="") -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise OptionError(f"raycast: '{name}' must be a number (got {value!r})") from None
-    ok = math.isfinite(x) and (x > lo if lo_open else x >= lo) and x <= hi
-    if not ok:
-        bracket = "(" if lo_open else "["
-        raise OptionError(
-            f"raycast: '{name}' must lie in {bracket}{lo:g}, {hi:g}]{what} (got {value!r})"
-        )
-    return x
-
-
-def _bits(name: str, value, lo: int, hi: int) -> int:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise OptionError(f"raycast: '{name}' must be an integer (got {value!r})") from None
-    if x != int(x) or not (x == 0 or lo <= x <= hi):
-        raise OptionError(f"raycast: '{name}' must be 0 (float) or an integer from {lo} to {hi} (got {value!r})")
-    return int(x)
-
-
-def _integer(name: str, value, lo: int, hi: int) -> int:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise OptionError(f"raycast: '{name}' must be an integer (got {value!r})") from None
-    if x != int(x) or not lo <= x <= hi:
-        raise OptionError(f"raycast: '{name}' must be an integer from {lo} to {hi} (got {value!r})")
-    return int(x)
+#: The caches that depend on options (see :meth:`RaycastOptions.key`).
+CACHES = ("classified", "table", "skip")
+_TF = frozenset({"classified", "table", "skip"})
 
 
 @dataclass(frozen=True)
-class RaycastOptions:
-    """Options of one ray-casting configuration (see the plugin docstring).
+class Option:
+    """One option: ``type`` is a Mitsuba property type (``string``, ``float``,
+    ``integer``, ``boolean``, ``rgb``); ``default`` None means none (required
+    where used); ``lo``/``hi`` bound numbers (``zero``, if set, names what 0 means
+    outside that range: ``"float"``, ``"auto"``);
+    ``affects`` names the caches whose content depends on the value."""
 
-    Attributes:
-        order: classification order; ``"post"`` resamples the data, then
-            classifies; ``"pre"`` classifies every voxel into an RGBA grid,
-            then resamples colour and opacity (needs a TF).
-        interpolation: with ``order="pre"``: ``"trilinear"`` interpolates
-            colour and opacity; ``"goss"`` weights each neighbour's colour by
-            its opacity and normalises (opacity itself trilinear).
-        samples_per_voxel: f, samples per voxel length (0.5 to 64).
-        termination: early ray termination when the remaining transmittance
-            drops below this (0 switches it off).
-        tf: transfer function, or None for physical mode (opacity from the
-            medium's sigma_t and scale, no emission).
-        shading: ``"none"`` or ``"phong"`` (Blinn-Phong with gradient
-            normals, lit by the scene's directional and point emitters).
-        phong: the Blinn-Phong coefficients.
-        opacity_aov: also output the volume's opacity 1 - T per pixel (an
-            extra image channel after R, G, B).
-        preintegration_table: N, the resolution of the N x N pre-integration
-            table (``order="preintegrated"``), 16 to 4096, or 0 (auto: a
-            power of two with 12 entries across the TF's narrowest feature,
-            256 to 4096; see :func:`rcq.volume.preintegrate.auto_resolution`).
-        data_format: ``"float32"``, ``"float16"`` or ``"uint8"``: how the
-            data grid is stored (float16 halves its memory, rounding values
-            to 11 significant bits; uint8 quarters it, with 256 levels over
-            the data's range; see :mod:`rcq.volume.lookup`).
-        empty_space_skipping: skip blocks of 8^3 voxels where no sample can
-            have opacity: a block walk before the march drops each ray's
-            leading and trailing empty space and jumps its longest empty
-            gap (exactly the same image; ``preintegrated``: leading and
-            trailing space only, below the table's zero corner; see
-            :mod:`rcq.march.skip`).
-        jitter: offset each pixel sample's first sample by a random fraction
-            of the step (from the scene's sampler).
-        shadow_samples_per_voxel: rate of the shadow march of single
-            scattering (capped at f): transmittance towards a light is smooth,
-            and the march costs this many samples per voxel for every camera
-            sample.
-        opacity_correction: False gives every sample the opacity of a whole
-            voxel length whatever the step (the error the report's section
-            3.3 corrects): for demonstrations and for checking the checks.
-        compositing: ``"front_to_back"`` (C and A) or ``"back_to_front"``
-            (C only, starting from the background; no early termination).
-        accumulation_bits: 0 for float, or N = 1 to 32: the accumulation
-            buffer holds N fractional bits, every value written to it is
-            rounded (``rounding``), products are exact; the sample's colour and
-            corrected opacity enter rounded to N bits.
-        rounding: ``"nearest"`` (half up) or ``"truncate"``.
-        storage_bits: 0 for float, or M = 6 to 16: the pre-classified RGBA
-            grid stores each channel as k / (2^M - 1) (``order="pre"`` only).
-        alpha_encoding: ``"linear"`` or ``"sqrt"``: store the square root of
-            the opacity in M bits and use its square (report, section 3.4).
+    name: str
+    type: str
+    default: object
+    doc: str
+    choices: tuple = ()
+    lo: float | None = None
+    hi: float | None = None
+    zero: str = ""
+    affects: frozenset = frozenset()
+
+
+OPTIONS: tuple[Option, ...] = (
+    Option("order", "string", "post",
+           "classification order: `post` resamples the data, then classifies; `pre` classifies every voxel "
+           "into an RGBA grid (16 bytes per voxel), then resamples colour and opacity; `preintegrated` looks "
+           "each segment up in a table of the TF integrated between its end values (Engel et al. 2001)",
+           choices=ORDERS, affects=frozenset({"skip"})),
+    Option("interpolation", "string", "trilinear",
+           "with `order=\"pre\"`: `trilinear` (colour and opacity interpolated) or `goss` (each neighbour's "
+           "colour weighted by its opacity, normalised; opacity trilinear)",
+           choices=INTERPOLATIONS, affects=frozenset({"classified", "skip"})),
+    Option("samples_per_voxel", "float", 2.0,
+           "f: uniform samples per voxel length h (the smallest voxel edge in world units)",
+           lo=0.5, hi=64.0, affects=frozenset({"table"})),
+    Option("termination", "float", 1e-3,
+           "early ray termination below this remaining transmittance, in [0, 1); 0 = off", lo=0.0, hi=1.0),
+    Option("tf", "string", "none",
+           "transfer function: `none` (physical mode: opacity 1 - exp(-sigma_t scale dt), no emission), "
+           "`linear` (`tf_points`), `window` (`tf_lo`, `tf_hi`), `levoy` (`tf_iso`, `tf_radius`), or a `.json` "
+           "file relative to the scene", affects=_TF),
+    Option("tf_points", "string", None,
+           "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing, colour and "
+           "opacity per voxel length in [0, 1]", affects=_TF),
+    Option("tf_lo", "float", None, "lower end of a `window` TF's window", affects=_TF),
+    Option("tf_hi", "float", None, "upper end of a `window` TF's window", affects=_TF),
+    Option("tf_color", "rgb", (1.0, 1.0, 1.0), "colour inside a `window` TF's window, or of a `levoy` TF",
+           affects=_TF),
+    Option("tf_alpha", "float", 1.0, "opacity per voxel length inside the window (`window`) or on the "
+           "iso-surface (`levoy`)", lo=0.0, hi=1.0, affects=_TF),
+    Option("tf_outside_color", "rgb", (0.0, 0.0, 0.0), "colour outside a `window` TF's window (opacity 0 there)",
+           affects=_TF),
+    Option("tf_iso", "float", None, "iso-value of a `levoy` TF (2D: value and gradient magnitude, Levoy 1988)",
+           affects=_TF),
+    Option("tf_radius", "float", 1.0, "`levoy`: opacity falls to 0 this many voxels from the iso-surface",
+           affects=_TF),
+    Option("shading", "string", "none",
+           "`none` (no gradient or lighting work in the kernel) or `phong`: two-sided Blinn-Phong with normals "
+           "from central differences of the data, lit by the scene's `directional` and `point` emitters",
+           choices=SHADINGS, affects=frozenset({"classified", "skip"})),
+    Option("ambient", "float", 0.2, "Blinn-Phong ambient coefficient", lo=0.0, hi=10.0,
+           affects=frozenset({"classified", "skip"})),
+    Option("diffuse", "float", 0.7, "Blinn-Phong diffuse coefficient", lo=0.0, hi=10.0,
+           affects=frozenset({"classified", "skip"})),
+    Option("specular", "float", 0.3, "Blinn-Phong specular coefficient", lo=0.0, hi=10.0,
+           affects=frozenset({"classified", "skip"})),
+    Option("shininess", "float", 32.0, "Blinn-Phong exponent", lo=1.0, hi=1e4,
+           affects=frozenset({"classified", "skip"})),
+    Option("compositing", "string", "front_to_back",
+           "`front_to_back` (C and A; early termination) or `back_to_front` (C only, starting from the "
+           "background)", choices=COMPOSITINGS),
+    Option("accumulation_bits", "integer", 0,
+           "0 = float32 (fog-safe: compensated optical depth); 1 to 32 = fixed-point buffer of N fractional "
+           "bits: exact products, every written value and each sample's colour and opacity rounded to N bits",
+           lo=1, hi=32, zero="float"),
+    Option("rounding", "string", "nearest", "fixed point: `nearest` (half up) or `truncate`", choices=ROUNDINGS),
+    Option("storage_bits", "integer", 0,
+           "`order=\"pre\"` only: 0 = float, or 6 to 16: the RGBA grid stores k / (2^M - 1) per channel",
+           lo=6, hi=16, zero="float", affects=frozenset({"classified", "skip"})),
+    Option("alpha_encoding", "string", "linear",
+           "`linear` or `sqrt` (store sqrt(alpha) in `storage_bits` bits and use its square: thin fog "
+           "survives 8 bits)", choices=ALPHA_ENCODINGS, affects=frozenset({"classified", "skip"})),
+    Option("preintegration_table", "integer", 0,
+           "N of the N x N pre-integration table, 16 to 4096, or 0 = auto (12 entries across the TF's "
+           "narrowest feature, 256 to 4096)", lo=16, hi=4096, zero="auto", affects=frozenset({"table", "skip"})),
+    Option("empty_space_skipping", "boolean", True,
+           "skip 8^3-voxel blocks where no sample can have opacity (exact bounds; a block walk before the "
+           "march drops each ray's leading and trailing empty space and its longest gap): the image is bit "
+           "for bit the same"),
+    Option("data_format", "string", "float32",
+           "storage of the data grid: `float32`, `float16` (half the memory, 11 significant bits, magnitudes "
+           "above 65504 refused) or `uint8` (a quarter; 256 levels over the data's range, 0 stays 0)",
+           choices=DATA_FORMATS, affects=frozenset({"classified", "table", "skip"})),
+    Option("jitter", "boolean", False,
+           "shift each pixel sample's samples by a random fraction of the step (from the sampler): banding "
+           "becomes noise"),
+    Option("shadow_samples_per_voxel", "float", 2.0,
+           "rate of the shadow march of single scattering (physical mode, albedo > 0, directional or point "
+           "lights), capped at `samples_per_voxel`", lo=0.5, hi=64.0),
+    Option("opacity_correction", "boolean", True,
+           "false: every sample gets the opacity of a whole voxel length whatever the step (the error the "
+           "report's section 3.3 corrects; for demonstrations)"),
+    Option("opacity_aov", "boolean", False, "also output the volume's opacity 1 - T as a channel after R, G, B"),
+)
+
+BY_NAME = {o.name: o for o in OPTIONS}
+_TF_PARAMS = {
+    "linear": ("tf_points",),
+    "window": ("tf_lo", "tf_hi", "tf_color", "tf_alpha", "tf_outside_color"),
+    "levoy": ("tf_iso", "tf_radius", "tf_color", "tf_alpha"),
+}
+_TF_NAMES = tuple(o.name for o in OPTIONS if o.name.startswith("tf_"))
+
+
+def _fail(name: str, what: str, value) -> OptionError:
+    return OptionError(f"raycast: '{name}' must be {what} (got {value!r})")
+
+
+def coerce(opt: Option, value):
+    """One option's value as its declared type, checked against its choices or range."""
+    name = opt.name
+    if opt.type == "string":
+        if name == "tf" and (value is None or isinstance(value, transfer.TF_CLASSES)):
+            return "none" if value is None else value  # from Python: a transfer-function object or None
+        if not isinstance(value, str):
+            raise _fail(name, "a string", value)
+        if opt.choices and value not in opt.choices:
+            raise _fail(name, "one of " + ", ".join(repr(c) for c in opt.choices), value)
+        return value
+    if opt.type == "boolean":
+        if isinstance(value, (bool, np.bool_)):
+            return bool(value)
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        raise _fail(name, "true or false", value)
+    if opt.type == "rgb":
+        if isinstance(value, str):
+            parts = value.replace(",", " ").split()
+        elif isinstance(value, (int, float)):
+            parts = [value]
+        else:
+            try:
+                parts = list(value)  # a sequence, a NumPy array or a Mitsuba colour
+            except TypeError:
+                raise _fail(name, "one or three numbers", value) from None
+        try:
+            rgb = [float(x) for x in parts]
+        except (TypeError, ValueError):
+            raise _fail(name, "one or three numbers", value) from None
+        if len(rgb) == 1:
+            rgb *= 3
+        if len(rgb) != 3 or not all(math.isfinite(x) for x in rgb):
+            raise _fail(name, "one or three finite numbers", value)
+        return tuple(rgb)
+    # float, integer
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise _fail(name, "an integer" if opt.type == "integer" else "a number", value) from None
+    if not math.isfinite(x):
+        raise _fail(name, "finite", value)
+    if opt.type == "integer" and x != int(x):
+        raise _fail(name, "an integer", value)
+    if opt.zero and x == 0:
+        return 0 if opt.type == "integer" else 0.0
+    lo = -math.inf if opt.lo is None else opt.lo
+    hi = math.inf if opt.hi is None else opt.hi
+    if not lo <= x <= hi:
+        span = f"lie in [{lo:g}, {hi:g}]" if opt.type == "float" else f"be an integer from {lo:g} to {hi:g}"
+        if opt.zero:
+            span = f"be 0 ({opt.zero}) or " + span.split(" ", 1)[1]
+        raise OptionError(f"raycast: '{name}' must {span} (got {value!r})")
+    return int(x) if opt.type == "integer" else x
+
+
+class RaycastOptions:
+    """The validated options of one ray-casting configuration.
+
+    Every option of :data:`OPTIONS` is an attribute (``opts.samples_per_voxel``);
+    ``tf`` is the transfer function object (None in physical mode) built from
+    the ``tf*`` options, ``phong`` the Blinn-Phong coefficients. Immutable:
+    :meth:`with_` returns a changed copy.
     """
 
-    order: str = "post"
-    interpolation: str = "trilinear"
-    samples_per_voxel: float = 2.0
-    termination: float = 1e-3
-    tf: TransferFunction | None = None
-    shading: str = "none"
-    phong: Phong = Phong()
-    opacity_aov: bool = False
-    opacity_correction: bool = True
-    shadow_samples_per_voxel: float = 2.0
-    preintegration_table: int = 0
-    jitter: bool = False
-    empty_space_skipping: bool = True
-    data_format: str = "float32"
-    compositing: str = "front_to_back"
-    accumulation_bits: int = 0
-    rounding: str = "nearest"
-    storage_bits: int = 0
-    alpha_encoding: str = "linear"
+    __slots__ = ("_values", "_given", "tf", "phong")
 
-    def __post_init__(self):
-        _choice("order", self.order, ORDERS)
-        _choice("interpolation", self.interpolation, INTERPOLATIONS)
-        if self.order == "post" and self.interpolation != "trilinear":
-            raise OptionError(
-                f"raycast: interpolation={self.interpolation!r} needs order='pre' (with order='post' "
-                "the data is interpolated before classification, so there is no colour to weight)"
-            )
-        _choice("shading", self.shading, SHADINGS)
-        _choice("compositing", self.compositing, COMPOSITINGS)
-        _choice("rounding", self.rounding, ROUNDINGS)
-        _choice("alpha_encoding", self.alpha_encoding, ALPHA_ENCODINGS)
-        object.__setattr__(self, "accumulation_bits", _bits("accumulation_bits", self.accumulation_bits, 1, 32))
-        object.__setattr__(self, "storage_bits", _bits("storage_bits", self.storage_bits, 6, 16))
-        if self.storage_bits and self.order != "pre":
-            raise OptionError(
-                "raycast: 'storage_bits' quantizes the pre-classified RGBA grid; it needs order='pre' "
-                f"(got order={self.order!r}; with 'post' the data itself is float)"
-            )
-        if self.alpha_encoding == "sqrt" and not self.storage_bits:
-            raise OptionError(
-                "raycast: alpha_encoding='sqrt' stores sqrt(alpha) in 'storage_bits' bits; "
-                "set storage_bits (6 to 16) with order='pre'"
-            )
-        if not isinstance(self.opacity_correction, bool):
-            raise OptionError(f"raycast: 'opacity_correction' must be true or false (got {self.opacity_correction!r})")
-        if not isinstance(self.opacity_aov, bool):
-            raise OptionError(f"raycast: 'opacity_aov' must be true or false (got {self.opacity_aov!r})")
-        if self.shading != "none" and self.tf is None:
-            raise OptionError(
-                f"raycast: shading={self.shading!r} shades the colours of a transfer function; "
-                "physical mode (tf='none') has none"
-            )
-        if self.order == "preintegrated":
-            if self.tf is None:
-                raise OptionError("raycast: order='preintegrated' integrates a transfer function; set 'tf'")
-            if getattr(self.tf, "needs_gradient", False) or self.shading != "none":
-                raise OptionError(
-                    "raycast: order='preintegrated' tabulates a 1D TF of the value only: it takes neither "
-                    "a 2D TF (levoy) nor shading"
-                )
-        object.__setattr__(self, "preintegration_table",
-                           0 if self.preintegration_table == 0 else
-                           _integer("preintegration_table", self.preintegration_table, 16, 4096))
-        _choice("data_format", self.data_format, ("float32", "float16", "uint8"))
-        if not isinstance(self.empty_space_skipping, bool):
-            raise OptionError("raycast: 'empty_space_skipping' must be true or false")
-        if not isinstance(self.jitter, bool):
-            raise OptionError(f"raycast: 'jitter' must be true or false (got {self.jitter!r})")
-        if self.order == "pre" and self.tf is None:
-            raise OptionError(
-                "raycast: order='pre' classifies voxels with a transfer function; set 'tf' "
-                "(physical mode, tf='none', has nothing to pre-classify)"
-            )
-        object.__setattr__(
-            self,
-            "samples_per_voxel",
-            _number("samples_per_voxel", self.samples_per_voxel, F_MIN, F_MAX),
-        )
-        object.__setattr__(
-            self, "shadow_samples_per_voxel",
-            _number("shadow_samples_per_voxel", self.shadow_samples_per_voxel, F_MIN, F_MAX),
-        )
-        object.__setattr__(
-            self, "termination", _number("termination", self.termination, 0.0, 1.0,
-                                         what=" (remaining transmittance; 0 = off)")
-        )
-        if self.termination >= 1.0:
-            raise OptionError("raycast: 'termination' must be below 1 (1 would stop every ray at once)")
+    def __init__(self, **values):
+        """The options given by name (XML names), the rest at their defaults."""
+        unknown = sorted(set(values) - set(BY_NAME))
+        if unknown:
+            raise OptionError(f"raycast: unknown option(s) {', '.join(map(repr, unknown))}; "
+                              f"known: {', '.join(sorted(BY_NAME))}")
+        given = {k: coerce(BY_NAME[k], v) for k, v in values.items()}
+        full = {o.name: given.get(o.name, o.default) for o in OPTIONS}
+        object.__setattr__(self, "_values", full)
+        object.__setattr__(self, "_given", frozenset(given))
+        object.__setattr__(self, "tf", self._transfer_function())
+        object.__setattr__(self, "phong", Phong(full["ambient"], full["diffuse"], full["specular"],
+                                                full["shininess"]))
+        self._check_combination()
 
+    @classmethod
+    def parse(cls, props) -> "RaycastOptions":
+        """From a ``mi.Properties`` (or any mapping with ``keys()`` and ``[]``)."""
+        return cls(**{k: props[k] for k in props.keys()})
+
+    def __getattr__(self, name):
+        try:
+            return self._values[name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __setattr__(self, name, value):
+        raise AttributeError("RaycastOptions is immutable; use with_(...)")
+
+    def __eq__(self, other):
+        return isinstance(other, RaycastOptions) and self.key() == other.key()
+
+    def __hash__(self):
+        return hash(self.key())
+
+    def __repr__(self):
+        shown = ", ".join(f"{k}={self._values[k]!r}" for k in sorted(self._given))
+        return f"RaycastOptions({shown})"
+
+    @property
+    def values(self) -> dict:
+        """Every option's value, by name (a copy)."""
+        return dict(self._values)
+
+    def with_(self, **changes) -> "RaycastOptions":
+        """A copy with ``changes`` (XML names), validated as XML is. A new
+        ``tf`` drops the ``tf_*`` values given for the previous one."""
+        keep = {k: self._values[k] for k in self._given}
+        if "tf" in changes:
+            keep = {k: v for k, v in keep.items() if k not in _TF_NAMES}
+        return RaycastOptions(**{**keep, **changes})
+
+    def key(self, cache: str | None = None) -> str:
+        """A key of the options that affect ``cache`` (all of them if None), from their declaration."""
+        if cache is not None and cache not in CACHES:
+            raise ValueError(f"unknown cache {cache!r}; caches: {CACHES}")
+        out = {}
+        for o in OPTIONS:
+            if cache is None or cache in o.affects:
+                v = self._values[o.name]
+                out[o.name] = v.to_json() if isinstance(v, transfer.TF_CLASSES) else v
+        if cache is None or cache in _TF:
+            out["tf"] = None if self.tf is None else self.tf.to_json()  # the TF as built, file contents included
+        return json.dumps(out, sort_keys=True, default=list)
+
+    # -- derived ------------------------------------------------------------
     @property
     def physical(self) -> bool:
         return self.tf is None
@@ -220,5 +297,108 @@ class RaycastOptions:
     def needs_gradient(self) -> bool:
         return self.shading != "none" or bool(getattr(self.tf, "needs_gradient", False))
 
-    def with_(self, **changes) -> "RaycastOptions":
-        return replace(self, **changes)
+    def _transfer_function(self):
+        v, given = self._values, self._given
+        kind = v["tf"]
+        if isinstance(kind, transfer.TF_CLASSES):
+            extra = sorted(given & set(_TF_NAMES))
+            if extra:
+                raise OptionError(f"raycast: {', '.join(map(repr, extra))} given with a transfer-function "
+                                  "object as 'tf'; set them on the object")
+            return kind
+        if kind not in TF_KINDS and not kind.endswith(".json"):
+            raise _fail("tf", "one of " + ", ".join(map(repr, TF_KINDS)) + " or a .json file", kind)
+        used = _TF_PARAMS.get(kind, ())
+        stray = sorted((given & set(_TF_NAMES)) - set(used))
+        if stray:
+            raise OptionError(f"raycast: {', '.join(map(repr, stray))} given but tf={kind!r} does not use "
+                              + ("them" if len(stray) > 1 else "it")
+                              + ("; set tf='linear', 'window' or 'levoy'" if kind == "none" else ""))
+        for name in used:
+            if v[name] is None:
+                raise OptionError(f"raycast: tf={kind!r} needs '{name}'"
+                                  + (" (\"v r g b a; ...\")" if name == "tf_points" else ""))
+        if kind == "none":
+            return None
+        if kind == "linear":
+            return transfer.LinearTF(transfer.parse_points(v["tf_points"]))
+        if kind == "window":
+            return transfer.WindowTF(v["tf_lo"], v["tf_hi"], color=v["tf_color"], alpha=v["tf_alpha"],
+                                     outside_color=v["tf_outside_color"])
+        if kind == "levoy":
+            return transfer.LevoyTF(v["tf_iso"], radius=v["tf_radius"], color=v["tf_color"], alpha=v["tf_alpha"])
+        import mitsuba as mi  # a .json file, found as Mitsuba finds the scene's files
+
+        return transfer.load(str(mi.file_resolver().resolve(kind)))
+
+    def _check_combination(self) -> None:
+        o = self
+        if o.order == "post" and o.interpolation != "trilinear":
+            raise OptionError(
+                f"raycast: interpolation={o.interpolation!r} needs order='pre' (with order='post' "
+                "the data is interpolated before classification, so there is no colour to weight)")
+        if o.storage_bits and o.order != "pre":
+            raise OptionError(
+                "raycast: 'storage_bits' quantizes the pre-classified RGBA grid; it needs order='pre' "
+                f"(got order={o.order!r}; with 'post' the data itself is float)")
+        if o.alpha_encoding == "sqrt" and not o.storage_bits:
+            raise OptionError("raycast: alpha_encoding='sqrt' stores sqrt(alpha) in 'storage_bits' bits; "
+                              "set storage_bits (6 to 16) with order='pre'")
+        if o.shading != "none" and o.tf is None:
+            raise OptionError(f"raycast: shading={o.shading!r} shades the colours of a transfer function; "
+                              "physical mode (tf='none') has none")
+        if o.order == "pre" and o.tf is None:
+            raise OptionError("raycast: order='pre' classifies voxels with a transfer function; set 'tf' "
+                              "(physical mode, tf='none', has nothing to pre-classify)")
+        if o.order == "preintegrated":
+            if o.tf is None:
+                raise OptionError("raycast: order='preintegrated' integrates a transfer function; set 'tf'")
+            if getattr(o.tf, "needs_gradient", False) or o.shading != "none":
+                raise OptionError("raycast: order='preintegrated' tabulates a 1D TF of the value only: it "
+                                  "takes neither a 2D TF (levoy) nor shading")
+        if o.termination >= 1.0:
+            raise OptionError("raycast: 'termination' must be below 1 (1 would stop every ray at once)")
+
+
+# -- documentation, generated ----------------------------------------------------
+def _allowed(o: Option) -> str:
+    if o.choices:
+        return ", ".join(f"`{c}`" for c in o.choices)
+    if o.lo is not None:
+        span = f"{o.lo:g} to {o.hi:g}"
+        return f"0 ({o.zero}) or {span}" if o.zero else span
+    return ""
+
+
+def _default(o: Option) -> str:
+    if o.default is None:
+        return "required where used"
+    if isinstance(o.default, bool):
+        return "`true`" if o.default else "`false`"
+    if isinstance(o.default, tuple):
+        return "`" + " ".join(f"{x:g}" for x in o.default) + "`"
+    if isinstance(o.default, float):
+        return f"`{o.default:g}`"
+    return f"`{o.default}`"
+
+
+def markdown_table() -> str:
+    """The README's option table (``python -m rcq.options`` prints it)."""
+    rows = ["| option | type | allowed | default | meaning |", "|---|---|---|---|---|"]
+    for o in OPTIONS:
+        rows.append(f"| `{o.name}` | {o.type} | {_allowed(o)} | {_default(o)} | {o.doc} |")
+    return "\n".join(rows)
+
+
+def plugin_table() -> str:
+    """The ``.. pluginparameters::`` table of the plugin's docstring (reStructuredText)."""
+    lines = [".. pluginparameters::", ""]
+    for o in OPTIONS:
+        allowed = _allowed(o)
+        text = o.doc.replace("`", "``") + (f"; {allowed.replace('`', '``')}" if allowed and not o.choices else "")
+        lines += [f" * - {o.name}", f"   - |{o.type}|", f"   - {text} (Default: {_default(o).replace('`', '``')})"]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(markdown_table())

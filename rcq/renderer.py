@@ -1,12 +1,17 @@
-"""What the ``raycast`` plugin does with a camera ray.
+"""What the ``raycast`` plugin does with a camera ray, and the per-scene state it keeps.
 
-:class:`VolumeRenderer` owns the options and the per-scene state (the grid
-texture), and turns a camera ray into radiance: the composited emission plus
-the environment seen through the volume.
+:class:`VolumeRenderer` owns the options, the scene's grid and the caches
+built from them (the pre-classified RGBA grid, the pre-integration table,
+the skipping flags). Each cache keeps one entry under a key made of the
+options that affect it (:meth:`rcq.options.RaycastOptions.key`, from the
+declaration) and its other inputs (lights, view); a new grid empties them
+all. A camera ray becomes radiance: the composited emission plus the
+environment seen through the volume.
 """
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import drjit as dr
@@ -14,9 +19,14 @@ import mitsuba as mi
 
 from rcq.errors import OptionError, SceneError
 from rcq.march.lights import scene_lights, view_direction
-from rcq.march.march import march
-from rcq.options import RaycastOptions
+from rcq.march.march import MarchPlan, march
+from rcq.march.scatter import make_source
+from rcq.march.skip import Skipper, empty_blocks
+from rcq.optics import compositors
+from rcq.options import CACHES, RaycastOptions
+from rcq.volume.classify import classified_lookup, make_classifier
 from rcq.volume.grid import Grid, find_grid
+from rcq.volume.preintegrate import make_table
 
 
 def _to_color(spec):
@@ -34,19 +44,69 @@ def _to_spectrum(color):
     return mi.Spectrum(color)
 
 
+class Cache:
+    """One entry, kept while its key stays the same."""
+
+    def __init__(self):
+        self.key, self.value = None, None
+
+    def get(self, key: str, build):
+        if self.value is None or key != self.key:
+            self.value = None  # free the old entry before the new one is built
+            self.value, self.key = build(), key
+        return self.value
+
+    def clear(self) -> None:
+        self.key, self.value = None, None
+
+
+def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0), *, scatter=None,
+              caches: dict | None = None) -> MarchPlan:
+    """The march's pieces for ``opts`` on ``grid``: ``lights`` shade (or scatter, with
+    ``scatter`` = (albedo, g) in physical mode); ``view`` is the direction towards
+    the camera for pre-classified shading. ``caches`` (name -> :class:`Cache`)
+    keep what is expensive to build; None builds everything afresh."""
+    caches = caches if caches is not None else {name: Cache() for name in CACHES}
+    inputs = json.dumps([[repr(li) for li in lights], [round(float(c), 6) for c in view], grid.scale])
+    rgba = table = None
+    if opts.order == "pre":
+        rgba = caches["classified"].get(opts.key("classified") + inputs,
+                                        lambda: classified_lookup(grid, opts, lights, view))
+    if opts.order == "preintegrated":
+        table = caches["table"].get(opts.key("table"), lambda: make_table(grid, opts))
+    source = None
+    if opts.physical and scatter is not None:
+        f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
+        source = make_source(grid, lights, scatter[0], scatter[1],
+                             dr.opaque(mi.Float, grid.voxel_length / f_shadow))
+    skipper = None
+    if opts.empty_space_skipping:
+        key = opts.key("skip") + inputs + (opts.key("table") if table is not None else "")
+        skipper = caches["skip"].get(
+            key, lambda: Skipper(empty_blocks(grid, opts, classified=rgba, table=table), grid.resolution))
+        if skipper.fraction == 0.0:
+            skipper = None  # nothing to skip: keep the kernel free of the block walk
+    classify = None if opts.order == "preintegrated" else make_classifier(grid, opts, lights, rgba)
+    with_color = classify is not None or table is not None or source is not None
+    comp = compositors.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination, with_color)
+    return MarchPlan(grid, opts, comp, classify=classify, table=table, source=source, skipper=skipper)
+
+
 class VolumeRenderer:
-    """Ray-casts one scene volume with a fixed set of options."""
+    """Ray-casts one scene volume with a set of options."""
 
     def __init__(self, options: RaycastOptions):
         self.options = options
         self._grid: Grid | None = None
         self._grid_key = None
+        self.caches = {name: Cache() for name in CACHES}
         #: When True, each render keeps the per-ray sample counts in
         #: ``last_steps`` (evaluated with the image, in the same kernel).
         self.count_samples = False
         self.last_steps = None
 
     def set_options(self, **changes) -> None:
+        """Change options by their XML names (validated as XML is)."""
         self.options = self.options.with_(**changes)
 
     def grid(self, scene) -> Grid:
@@ -55,28 +115,34 @@ class VolumeRenderer:
         data_keys = [k for k in params.keys() if k.endswith("sigma_t.data")]
         key = (id(scene), tuple(params[k].array.index for k in data_keys))
         if self._grid is None or key != self._grid_key:
+            self._grid = None
+            for cache in self.caches.values():
+                cache.clear()
             self._grid = find_grid(scene, self.options.data_format)
             self._grid_key = key
-            g = self._grid
-            if self.options.physical and float(g.data.min()) < 0.0:
-                warnings.warn(
-                    f"raycast: the sigma_t grid holds negative values (min {float(g.data.min()):.3g}); physical "
-                    "mode clamps extinction at 0 (as volpath's majorant-based tracking cannot use them either)",
-                    stacklevel=2,
-                )
-            if self.options.physical and g.albedo != 0.0:
-                if g.albedo is None:
-                    warnings.warn("raycast: the medium's albedo is not a constant; physical mode renders "
-                                  "absorption only (no scattering)", stacklevel=2)
-                elif not scene_lights(scene):
-                    warnings.warn(
-                        f"raycast: albedo {g.albedo} but no 'directional' or 'point' emitter: physical mode "
-                        "scatters only those lights' light (not the environment's), so none is added",
-                        stacklevel=2,
-                    )
-        if self._grid.texture_format != self.options.data_format:
-            self._grid.make_texture(self.options.data_format)
+            self._warn_about(scene, self._grid)
+        if self._grid.data_format != self.options.data_format:
+            self._grid.store(self.options.data_format)
         return self._grid
+
+    def _warn_about(self, scene, g: Grid) -> None:
+        if not self.options.physical:
+            return
+        if float(g.data.min()) < 0.0:
+            warnings.warn(
+                f"raycast: the sigma_t grid holds negative values (min {float(g.data.min()):.3g}); physical "
+                "mode clamps extinction at 0 (as volpath's majorant-based tracking cannot use them either)",
+                stacklevel=3,
+            )
+        if g.albedo is None:
+            warnings.warn("raycast: the medium's albedo is not a constant; physical mode renders "
+                          "absorption only (no scattering)", stacklevel=3)
+        elif g.albedo != 0.0 and not scene_lights(scene):
+            warnings.warn(
+                f"raycast: albedo {g.albedo} but no 'directional' or 'point' emitter: physical mode "
+                "scatters only those lights' light (not the environment's), so none is added",
+                stacklevel=3,
+            )
 
     def scattering(self, scene):
         """(albedo, g) when single scattering is to be added, else None."""
@@ -91,22 +157,8 @@ class VolumeRenderer:
             )
         return (float(g.albedo), float(g.phase_g))
 
-    def check(self, scene) -> None:
-        """Raise the scene's problems (SceneError) before anything is traced."""
-        self.grid(scene)
-        self.scattering(scene)
-        if self.options.shading != "none" and not scene_lights(scene):
-            raise SceneError(
-                f"raycast: shading={self.options.shading!r} needs a 'directional' or 'point' "
-                "emitter in the scene (the environment does not light the shading model)"
-            )
-
-    def sample(self, scene, ray, active=True, sampler=None):
-        grid = self.grid(scene)
-        lights, view = (), (0.0, 0.0, 1.0)
-        scatter = self.scattering(scene)
-        if scatter is not None:
-            lights = scene_lights(scene)
+    def _lights_and_view(self, scene):
+        """The lights and the camera direction the options use (shading, scattering)."""
         if self.options.shading != "none":
             lights = scene_lights(scene)
             if not lights:
@@ -114,7 +166,24 @@ class VolumeRenderer:
                     f"raycast: shading={self.options.shading!r} needs a 'directional' or 'point' "
                     "emitter in the scene (the environment does not light the shading model)"
                 )
-            view = view_direction(scene)
+            return lights, view_direction(scene)
+        if self.scattering(scene) is not None:
+            return scene_lights(scene), (0.0, 0.0, 1.0)
+        return (), (0.0, 0.0, 1.0)
+
+    def check(self, scene) -> None:
+        """Raise the scene's problems (SceneError) before anything is traced."""
+        self.grid(scene)
+        self._lights_and_view(scene)
+
+    def plan(self, scene) -> MarchPlan:
+        """The march's pieces for the current options and this scene, from the caches."""
+        grid = self.grid(scene)
+        lights, view = self._lights_and_view(scene)
+        return make_plan(grid, self.options, lights, view, scatter=self.scattering(scene), caches=self.caches)
+
+    def sample(self, scene, ray, active=True, sampler=None):
+        plan = self.plan(scene)
         env = scene.environment()
         L_env = None
         if env is not None:
@@ -127,8 +196,7 @@ class VolumeRenderer:
         jitter = None
         if self.options.jitter and sampler is not None:
             jitter = 1.0 - sampler.next_1d(active)  # in (0, 1]
-        C, T, steps = march(grid, self.options, ray.o, ray.d, ray.maxt, active, lights, view, background=bg,
-                            scatter=scatter, jitter=jitter)
+        C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter)
         if self.count_samples:
             self.last_steps = steps
             dr.schedule(steps)

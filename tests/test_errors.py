@@ -36,7 +36,7 @@ def _load(props):
         ({"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 1 1 2"}, "[0, 1]"),
         ({"tf": "window", "tf_lo": 1.0}, "needs 'tf_hi'"),
         ({"tf": "missing.json"}, "does not exist"),
-        ({"tf_points": "0 0 0 0 0"}, "'tf' is 'none'"),
+        ({"tf_points": "0 0 0 0 0"}, "'tf_points' given but tf='none' does not use it"),
         ({"sampels_per_voxel": 2.0}, "unknown option(s) 'sampels_per_voxel'"),
     ],
 )

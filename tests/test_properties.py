@@ -89,7 +89,7 @@ def test_goss_interpolation_property(rgba, alpha8, p):
     arr[..., :3] *= arr[..., 3:]
     tex = mi.Texture3f(mi.TensorXf(arr.astype(np.float32)), use_accel=False)
     pt = np.array([p]) * 0.5 + 0.25
-    c, a = pre_classifier(tex, "goss")(mi.Point3f(*pt.T.astype(np.float32)), None)
+    c, a = pre_classifier(tex, "goss")(mi.Point3f(*pt.T.astype(np.float32)), None, None)
     c = np.array(c).T
     c_ref, a_ref = goss_or_trilinear_ref(arr.astype(np.float32).astype(np.float64), pt, "goss")
     assert np.all(np.isfinite(c)) and np.all(np.isfinite(np.array(a)))

@@ -28,16 +28,16 @@ import itertools
 import json
 import os
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from rcq.errors import OptionError
 from rcq.io import images as io
 from rcq.io.scene import load_scene, render
-from rcq.options import RaycastOptions
+from rcq.options import BY_NAME
 
-OPTION_NAMES = {f.name for f in fields(RaycastOptions)} - {"tf", "phong"}
+OPTION_NAMES = set(BY_NAME)
 
 
 def _convert(value: str):

@@ -65,12 +65,6 @@ def load_scene(path: str, **defaults):
         raise ours from exc
 
 
-def raycaster(scene):
-    """The scene's ``raycast`` integrator's renderer, or None."""
-    integ = scene.integrator()
-    return getattr(integ, "renderer", None)
-
-
 def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
     """Render to a float32 (H, W, C) array; raycast scenes are checked first."""
     integ = integrator if integrator is not None else scene.integrator()

@@ -1,4 +1,4 @@
-"""Mitsuba's binary ``.vol`` grid format: writing, reading, checking.
+"""Mitsuba's binary ``.vol`` grid format: writing and checking.
 
 Layout (little endian): ``b"VOL"``, version byte 3, int32 encoding (1 =
 float32), int32 xres, yres, zres, int32 channels, six float32 bounding-box
@@ -89,11 +89,3 @@ def check_vol(path: str, memory: int | None = None) -> tuple[int, int, int, int]
             f"but the file has {size} bytes"
         )
     return x, y, z, c
-
-
-def read_vol(path: str) -> np.ndarray:
-    """Read a float32 ``.vol`` file into a (Z, Y, X, C) array, checked first (:func:`check_vol`)."""
-    x, y, z, c = check_vol(path)
-    with open(path, "rb") as fh:
-        fh.seek(HEADER.size)
-        return np.frombuffer(fh.read(), dtype="<f4").reshape(z, y, x, c).copy()

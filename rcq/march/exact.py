@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rcq.march.march_ref import unit_box_interval_ref
+from rcq.march.intervals import unit_box_interval_ref
 from rcq.volume.grid import Grid, trilinear_ref
 
 _G = 1.0 / np.sqrt(3.0)

@@ -1,91 +1,74 @@
 r"""One recorded loop per ray: step, resample, classify, composite.
 
-The ray :math:`x(t) = o + t\,d` (world units, :math:`|d| = 1`) is clipped
-to the grid's box in the unit-cube frame of the ``gridvolume``. The interval
-:math:`[t_0, t_1]` is cut into :math:`n = \lceil (t_1-t_0)/\Delta t\rceil`
-segments of length :math:`\Delta t = h/f` (the last one shorter), and each
-segment is sampled at its midpoint. A segment of length :math:`\ell` has the
-optical depth
+A ray :math:`x(t) = o + t\,d` (world units, :math:`|d| = 1`) is taken to the
+grid's unit-cube frame and clipped to its box (:mod:`rcq.march.intervals`);
+its interval :math:`[t_0, t_1]` is cut into segments of length
+:math:`\Delta t = h/f` (:mod:`rcq.march.segments`), each sampled at its
+midpoint; empty-space skipping (:mod:`rcq.march.skip`) narrows the range of
+segments visited. A segment of length :math:`\ell` has the optical depth
 
 * physical mode: :math:`\tau = \sigma_t(x)\,s\,\ell` (``scale`` s);
 * TF mode: :math:`\tau = -\ln(1-\alpha(v))\,\ell/h`, i.e. the opacity
-  :math:`\alpha` of one voxel length h corrected for the step.
+  :math:`\alpha` of one voxel length h corrected for the step;
+* pre-integrated: the table's opacity of the segment's end values, its
+  optical depth scaled by :math:`\ell/\Delta t`.
 
-Only the work the options call for is traced: no colour in physical mode,
-no termination test when termination is off, no background lookup without
-an environment emitter.
+:class:`MarchPlan` holds the pieces a configuration needs, made once per
+render outside the loop (the classifier, the pre-integration table, the
+single-scattering source, the compositor, the skipper): only the work the
+options call for is traced.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import drjit as dr
 import mitsuba as mi
-import numpy as np
 
-from rcq.march.scatter import make_source
-from rcq.march.skip import occupied_interval, skipper_for
-from rcq.optics import compositors
+from rcq.march import segments
+from rcq.march.intervals import local_ray
+from rcq.march.skip import Skipper, visit_range
 from rcq.optics.opacity import neg_log1m
 from rcq.options import RaycastOptions
-from rcq.volume.classify import make_classifier
 from rcq.volume.grid import Grid
-from rcq.volume.preintegrate import table_for
 
 
-def unit_box_interval(a, b):
-    """Slab test of the ray ``a + t b`` against the unit cube [0, 1]^3.
+@dataclass
+class MarchPlan:
+    """What :func:`march` needs for one configuration (host-side, not loop state).
 
-    Returns ``(hit, t_near, t_far)``. An axis with ``b_i == 0`` admits every
-    t when ``0 <= a_i <= 1`` and none otherwise (Mitsuba 3.9.1's
-    ``BoundingBox3f.ray_intersect`` reports hits there for the y and z axes).
+    ``classify(p, x, V)``: colour and opacity (TF modes other than
+    pre-integrated); ``table``: the pre-integration table; ``source(x, wi)``:
+    the single-scattering source (physical mode); ``compositor``: see
+    :mod:`rcq.optics.compositors`; ``skipper``: block flags, or None.
     """
-    t_near = mi.Float(-dr.inf)
-    t_far = mi.Float(dr.inf)
-    for i in range(3):
-        ai, bi = a[i], b[i]
-        flat = bi == 0.0
-        inv = dr.rcp(dr.select(flat, 1.0, bi))
-        t_a, t_b = -ai * inv, (1.0 - ai) * inv
-        inside = (ai >= 0.0) & (ai <= 1.0)
-        lo = dr.select(flat, dr.select(inside, -dr.inf, dr.inf), dr.minimum(t_a, t_b))
-        hi = dr.select(flat, dr.select(inside, dr.inf, -dr.inf), dr.maximum(t_a, t_b))
-        t_near = dr.maximum(t_near, lo)
-        t_far = dr.minimum(t_far, hi)
-    return t_near <= t_far, t_near, t_far
 
-
-def _local_ray(grid: Grid, o, d):
-    """Ray origin and direction in the unit-cube frame, and its box interval."""
-    M = mi.Transform4f(grid.to_local.astype(np.float32).tolist())
-    a = M @ mi.Point3f(o)
-    b = M @ mi.Vector3f(d)
-    hit, t_near, t_far = unit_box_interval(a, b)
-    return a, b, hit, t_near, t_far
+    grid: Grid
+    opts: RaycastOptions
+    compositor: object
+    classify: object = None
+    table: object = None
+    source: object = None
+    skipper: Skipper | None = None
 
 
 @dr.syntax
-def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=(0.0, 0.0, 1.0),
-          background=None, scatter=None, jitter=None):
+def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None):
     """Composite along rays ``o + t d``; returns ``(C or None, T or None, steps)``.
 
-    Front to back, ``C`` is the composited emission (None in physical mode)
-    and ``T`` the transmittance; back to front, ``C`` starts from
-    ``background`` (``mi.Color3f``) and includes it, and ``T`` is None.
-    ``scatter`` = ``(albedo, g)`` adds single scattering of ``lights`` in
-    physical mode (:mod:`rcq.march.scatter`).
-
-    ``lights`` (:class:`~rcq.optics.shade.Light`) shade the samples when
-    ``opts.shading`` asks for it; ``view`` is the direction towards the
-    camera used when shading voxels for ``order="pre"``.
-
-    ``steps`` (``mi.Float``) is the number of samples each ray took.
+    Front to back, ``C`` is the composited emission (None in physical mode
+    without scattering) and ``T`` the transmittance; back to front, ``C``
+    starts from ``background`` (``mi.Color3f``) and includes it, and ``T`` is
+    None. ``steps`` (``mi.Float``) counts the samples each ray took.
 
     ``jitter`` (``mi.Float`` in (0, 1], per ray) shortens the first segment
     to ``jitter * dt``, shifting every later sample by the same amount: the
     fixed sample pattern that draws wood-grain rings becomes noise that
     several samples per pixel average out. None: the first segment is whole.
     """
-    a, b, hit, t_near, t_far = _local_ray(grid, o, d)
+    grid, opts = plan.grid, plan.opts
+    a, b, hit, t_near, t_far = local_ray(grid.to_local, o, d)
     t0 = dr.maximum(t_near, 0.0)
     t1 = dr.minimum(t_far, maxt)
     active = mi.Bool(active) & hit & (t1 > t0)
@@ -93,115 +76,69 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
     h = grid.voxel_length
     dt = dr.opaque(mi.Float, h / opts.samples_per_voxel)
     inv_dt = dr.opaque(mi.Float, opts.samples_per_voxel / h)
+    inv_h = dr.opaque(mi.Float, 1.0 / h)
     # Without opacity correction every sample weighs as a whole voxel length.
     corrected = opts.opacity_correction
-    inv_h = dr.opaque(mi.Float, 1.0 / h)
     sigma_scale = dr.opaque(mi.Float, grid.scale)
     offset = mi.Float(0.0) if jitter is None else (1.0 - mi.Float(jitter)) * dt
-    n = dr.select(active, dr.ceil((t1 - t0 + offset) / dt), 0.0)
-    preintegrated = opts.order == "preintegrated"
+    n = dr.select(active, segments.count(t0, t1, dt, offset), 0.0)
 
-    tex = grid.texture
     # Only plain callables and Dr.Jit values may be read inside the loop:
     # dataclasses there would become (checked) loop state.
-    classify = None if preintegrated else make_classifier(grid, opts, lights, view, V=-mi.Vector3f(d))
-    lookup = table = None
-    if preintegrated:
-        table = table_for(grid, opts.tf, opts.samples_per_voxel, opts.preintegration_table, grid.classified)
-        lookup = table.lookup
-    source = None
-    if classify is None and scatter is not None:
-        f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
-        source = make_source(grid, lights, scatter[0], scatter[1], dr.opaque(mi.Float, h / f_shadow), d)
-    with_color = classify is not None or source is not None or lookup is not None
-    comp = compositors.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination,
-                            with_color)
+    lookup, classify, source = grid.lookup, plan.classify, plan.source
+    table_lookup = None if plan.table is None else plan.table.lookup
+    V = -mi.Vector3f(d)
+    comp = plan.compositor
     reverse = comp.reverse
     acc = comp.init(dr.width(t0), background)
     stop = comp.alive(acc) is not None
 
-    skipper = None
-    if opts.empty_space_skipping:
-        skipper = skipper_for(grid, opts, lights, view, grid.skip_cache, table)
-        if skipper.fraction == 0.0:
-            skipper = None  # nothing to skip: keep the kernel free of the lookups
-
-    # Segments to visit, j_lo <= j < j_hi (all of them without skipping),
-    # less a gap: the visit order i (j = i front to back, n - 1 - i back to
-    # front) jumps from gap_from to gap_to.
-    j_lo, j_hi = mi.Float(0.0), n
-    gap_from = gap_to = None
-    if skipper is not None:
-        # Before the loop, a walk over the blocks (no samples) finds where
-        # each ray's first non-empty block begins, where its last one ends
-        # and its longest gap of empty blocks between: leading and trailing
-        # empty space, the gap, and rays that meet nothing cost no samples.
-        # Segment j spans [t0 - offset + j dt, + dt]; those wholly outside
-        # [t_first, t_last] or inside the gap lie in empty blocks. x: a time
-        # in units of segments; rounding may misplace it by ~1e-7 x, and the
-        # margin moves every bound by more than that towards visiting more.
-        t_first, t_last, g_start, g_end = occupied_interval(skipper, a, b, t0, t1, active)
-
-        def x_of(t):
-            x = (t - t0 + offset) * inv_dt
-            return x, dr.fma(dr.abs(x), 1e-6, 0.01)
-
-        x, m = x_of(t_first)
-        found = t_first < dr.inf
-        j_lo = dr.select(found, dr.maximum(dr.floor(x - 1.0 - m), 0.0), n)
-        x, m = x_of(t_last)
-        j_hi = dr.select(found, dr.minimum(dr.floor(x + m) + 1.0, n), 0.0)
-        active &= j_lo < j_hi
-        if not preintegrated:  # pre-integrated segments carry their end value: no jumps
-            x, m = x_of(g_start)
-            k_from = dr.ceil(x + m)  # the first segment that starts in the gap
-            x, m = x_of(g_end)
-            k_to = dr.floor(x - m)  # segments below it end in the gap
-            valid = (g_start < dr.inf) & (k_to > k_from)
-            gap_from = dr.select(valid, (n - k_to) if reverse else k_from, -1.0)
-            gap_to = dr.select(valid, (n - k_from) if reverse else k_to, -1.0)
+    # Segments to visit: j_lo <= j < j_hi, less a gap that the visit order i
+    # (j = i front to back, n - 1 - i back to front) jumps from gap_from to gap_to.
+    j_lo, j_hi, gap_from, gap_to = mi.Float(0.0), n, None, None
+    if plan.skipper is not None:
+        # pre-integrated segments carry their end value: no jumps
+        j_lo, j_hi, gap_from, gap_to, active = visit_range(
+            plan.skipper, a, b, t0, t1, inv_dt, offset, n, active, reverse=reverse,
+            jump_gap=table_lookup is None)
 
     # Pre-integration reads the data at segment ends; the end shared with the
-    # previous segment is carried (the front end front to back, the back end
-    # back to front).
-    # The first segment visited is j_lo front to back (its front end) or
-    # j_hi - 1 back to front (its back end).
+    # previous segment is carried: the front end front to back (from segment
+    # j_lo's start), the back end back to front (from segment j_hi - 1's end).
     v_carried = mi.Float(0.0)
-    if preintegrated:
+    if table_lookup is not None:
         if reverse:
-            t_start = dr.select(j_hi >= n, t1, dr.minimum(dr.fma(j_hi, dt, t0) - offset, t1))
+            _, t_start = segments.bounds(j_hi - 1.0, t0, t1, dt, n, offset)
         else:
-            t_start = dr.maximum(dr.fma(j_lo, dt, t0) - offset, t0)
-        v_carried = tex.eval(a + b * t_start)[0]
+            t_start, _ = segments.bounds(j_lo, t0, t1, dt, n, offset)
+        v_carried = lookup.eval(a + b * t_start)[0]
 
-    # i counts the visit order: j = i front to back, j = n - 1 - i back to front.
     i = (n - j_hi) if reverse else mi.Float(j_lo)
     i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
-    while active:
-        j = n - 1.0 - i if reverse else i  # segment index: back to front walks them in reverse
-        s = dr.maximum(dr.fma(j, dt, t0) - offset, t0)
-        e = dr.select(j + 1.0 >= n, t1, dr.minimum(dr.fma(j + 1.0, dt, t0) - offset, t1))
+    while dr.hint(active, label="rcq_march"):
+        j = n - 1.0 - i if reverse else i
+        s, e = segments.bounds(j, t0, t1, dt, n, offset)
         length = e - s
-        p = a + b * (0.5 * (s + e))
-        if lookup is not None:
-            v_new = tex.eval(a + b * (s if reverse else e))[0]
+        t_mid = 0.5 * (s + e)
+        if table_lookup is not None:
+            v_new = lookup.eval(a + b * (s if reverse else e))[0]
             v_front = v_new if reverse else v_carried
             v_back = v_carried if reverse else v_new
             v_carried = v_new
-            color, alpha = lookup(v_front, v_back)
+            color, alpha = table_lookup(v_front, v_back)
             # A segment shorter than the step (first with jitter, last) takes
             # the entry of its end values with its optical depth scaled by
             # its length: exact for a constant value.
             tau = neg_log1m(alpha) * (length / dt)
         elif classify is not None:
-            color, alpha = classify(p, dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))
+            color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
             tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
         else:
-            tau = dr.maximum(tex.eval(p)[0], 0.0) * sigma_scale * (length if corrected else h)
+            tau = dr.maximum(lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (length if corrected else h)
             color = None
             if source is not None:
-                color = source(dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))
+                color = source(dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
         acc = comp.step(acc, tau, color)
         taken += 1.0
         i += 1.0

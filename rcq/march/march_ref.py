@@ -1,7 +1,7 @@
 """float64 NumPy twin of :func:`rcq.march.march.march`.
 
-Written as plainly as possible: the same segments (midpoint samples, the
-last segment shorter), the same lookup conventions (:func:`trilinear_ref`),
+Written as plainly as possible: the same segments (:mod:`rcq.march.segments`,
+in float64), the same lookup conventions (:func:`trilinear_ref`),
 the same classification (``tf.eval_ref``), compositing with exact
 ``log1p``/``expm1`` and a running float64 transmittance.
 """
@@ -10,26 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from rcq.optics.shade import gradient_ref
+from rcq.march import segments
+from rcq.march.intervals import unit_box_interval_ref
 from rcq.options import RaycastOptions
 from rcq.volume.classify import classify_shade_ref, classify_voxels_ref
+from rcq.volume.gradient import gradient_ref
 from rcq.volume.grid import Grid, trilinear_ref
-
-
-def unit_box_interval_ref(a: np.ndarray, b: np.ndarray):
-    """float64 slab test of rays ``a + t b`` (N, 3) against [0, 1]^3."""
-    t_near = np.full(a.shape[0], -np.inf)
-    t_far = np.full(a.shape[0], np.inf)
-    for i in range(3):
-        ai, bi = a[:, i], b[:, i]
-        flat = bi == 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ta, tb = -ai / bi, (1 - ai) / bi
-        inside = (ai >= 0) & (ai <= 1)
-        lo = np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb))
-        hi = np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb))
-        t_near, t_far = np.maximum(t_near, lo), np.minimum(t_far, hi)
-    return t_near <= t_far, t_near, t_far
 
 
 def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), view=(0.0, 0.0, 1.0)):
@@ -38,7 +24,7 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
     Args:
         grid: the volume (data, to_local, voxel length, scale).
         o, d: (N, 3) world-space ray origins and unit directions.
-        lights, view: as for :func:`rcq.march.march.march`.
+        lights, view: as for :func:`rcq.renderer.make_plan`.
     """
     data, to_local, voxel_length, scale = grid.stored_data(), grid.to_local, grid.voxel_length, grid.scale
     o = np.asarray(o, dtype=np.float64)
@@ -51,7 +37,8 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
     t1 = np.minimum(t_far, maxt)
     active = hit & (t1 > t0)
     dt = voxel_length / opts.samples_per_voxel
-    n = np.where(active, np.ceil((np.where(active, t1 - t0, 0.0)) / dt), 0).astype(np.int64)
+    n = np.where(active, segments.count(np.where(active, t0, 0.0), np.where(active, t1, 0.0), dt, xp=segments.NUMPY),
+                 0).astype(np.int64)
     N = o.shape[0]
     C = np.zeros((N, 3))
     T = np.ones(N)
@@ -62,8 +49,7 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
     if opts.tf is not None and opts.order == "pre":
         rgba = classify_voxels_ref(grid, opts, lights, view)
     for i in range(int(n.max(initial=0))):
-        s = t0 + i * dt
-        e = np.where(i + 1 >= n, t1, np.minimum(t0 + (i + 1) * dt, t1))
+        s, e = segments.bounds(float(i), t0, t1, dt, n, xp=segments.NUMPY)
         length = e - s
         p = a + b * (0.5 * (s + e))[:, None]
         if opts.tf is None:

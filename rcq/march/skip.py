@@ -35,8 +35,6 @@ gap would break the carried end value).
 
 from __future__ import annotations
 
-import json
-
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -109,14 +107,15 @@ def _zero_corner(table) -> float:
     return table.lo + (k - 1 - 1e-3) * step
 
 
-def empty_blocks(grid: Grid, opts, lights=(), view=(0.0, 0.0, 1.0), k: int = BLOCK, table=None) -> np.ndarray:
+def empty_blocks(grid: Grid, opts, k: int = BLOCK, *, classified=None, table=None) -> np.ndarray:
     """(BZ, BY, BX) bool: blocks where every sample has zero opacity.
 
-    ``table``: the pre-integration table, for ``order="preintegrated"``.
+    ``classified``: the pre-classified RGBA lookup (``order="pre"``);
+    ``table``: the pre-integration table (``order="preintegrated"``).
     """
     # Rounding to the stored format (float16, uint8) is monotone: a block's
     # stored extrema are the stored values of its extrema.
-    stored = grid.texture.stored if grid.texture is not None else (lambda v: np.asarray(v, np.float64))
+    stored = grid.lookup.stored if grid.lookup is not None else (lambda v: np.asarray(v, np.float64))
     if opts.tf is None:
         _, mx = data_bounds(grid, k)
         return stored(mx) * grid.scale <= 0.0
@@ -124,9 +123,7 @@ def empty_blocks(grid: Grid, opts, lights=(), view=(0.0, 0.0, 1.0), k: int = BLO
         _, mx = data_bounds(grid, k)
         return stored(mx) <= _zero_corner(table)
     if opts.order == "pre":
-        from rcq.volume.classify import classified_texture
-
-        _, mx = _block_extrema(classified_texture(grid, opts, lights, view).channel_host(3), k)
+        _, mx = _block_extrema(classified.channel_host(3), k)
         return mx <= 0.0
     mn, mx = (stored(m) for m in data_bounds(grid, k))
     # float32 interpolation of values in [mn, mx] stays within a few ulps of
@@ -232,11 +229,39 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active):
     return first, last, gap_start, gap_end
 
 
-def skipper_for(grid: Grid, opts, lights, view, cache: dict, table=None):
-    key = json.dumps([None if opts.tf is None else opts.tf.to_json(), opts.order, opts.interpolation,
-                      opts.shading, opts.storage_bits, opts.alpha_encoding, [repr(li) for li in lights],
-                      list(view), grid.scale, None if table is None else [table.n, id(table)]])
-    if key not in cache:
-        cache.clear()
-        cache[key] = Skipper(empty_blocks(grid, opts, lights, view, table=table), grid.resolution)
-    return cache[key]
+def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, reverse: bool, jump_gap: bool):
+    """The segments the march visits: ``(j_lo, j_hi, gap_from, gap_to, active)``.
+
+    Segment j (:mod:`rcq.march.segments`) spans ``[t0 - offset + j dt, + dt]``
+    (``inv_dt`` = 1 / dt);
+    those wholly before the ray's first non-empty block, after its last, or
+    inside its longest empty gap (:func:`occupied_interval`) lie in empty
+    blocks. The march visits ``j_lo <= j < j_hi``; with ``jump_gap``, its visit
+    counter i (j = i front to back, n - 1 - i back to front) jumps from
+    ``gap_from`` to ``gap_to`` (None without a jump). Times are turned into
+    segment units x; float32 rounding misplaces x by about 1e-7 x, and the
+    margin ``1e-6 |x| + 0.01`` moves every bound by more than that towards
+    visiting more, so no segment that holds opacity is dropped.
+    """
+    t_first, t_last, g_start, g_end = occupied_interval(skipper, a, b, t0, t1, active)
+
+    def x_of(t):
+        x = (t - t0 + offset) * inv_dt
+        return x, dr.fma(dr.abs(x), 1e-6, 0.01)
+
+    x, m = x_of(t_first)
+    found = t_first < dr.inf
+    j_lo = dr.select(found, dr.maximum(dr.floor(x - 1.0 - m), 0.0), n)
+    x, m = x_of(t_last)
+    j_hi = dr.select(found, dr.minimum(dr.floor(x + m) + 1.0, n), 0.0)
+    active = active & (j_lo < j_hi)
+    gap_from = gap_to = None
+    if jump_gap:
+        x, m = x_of(g_start)
+        k_from = dr.ceil(x + m)  # the first segment that starts in the gap
+        x, m = x_of(g_end)
+        k_to = dr.floor(x - m)  # segments below it end in the gap
+        valid = (g_start < dr.inf) & (k_to > k_from)
+        gap_from = dr.select(valid, (n - k_to) if reverse else k_from, -1.0)
+        gap_to = dr.select(valid, (n - k_from) if reverse else k_to, -1.0)
+    return j_lo, j_hi, gap_from, gap_to, active

@@ -90,19 +90,8 @@ class LinearTF:
         pts.setflags(write=False)
         object.__setattr__(self, "points", pts)
 
-    @property
-    def value_range(self) -> tuple[float, float]:
-        return float(self.points[0, 0]), float(self.points[-1, 0])
-
-    def max_alpha_in(self, lo: float, hi: float) -> float:
-        """Largest opacity the TF takes on the value interval [lo, hi]."""
-        x, a = self.points[:, 0], self.points[:, 4]
-        inside = a[(x >= lo) & (x <= hi)]
-        ends = np.interp([lo, hi], x, a)
-        return float(max(inside.max(initial=0.0), ends.max()))
-
     def max_alpha_over(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """:meth:`max_alpha_in` for arrays of intervals (element-wise)."""
+        """Largest opacity the TF takes on each value interval [lo, hi] (element-wise arrays)."""
         x, a = self.points[:, 0], self.points[:, 4]
         out = np.maximum(np.interp(lo, x, a), np.interp(hi, x, a))
         for xk, ak in zip(x, a, strict=True):
@@ -179,13 +168,6 @@ class WindowTF:
         object.__setattr__(self, "lo", float(self.lo))
         object.__setattr__(self, "hi", float(self.hi))
 
-    @property
-    def value_range(self) -> tuple[float, float]:
-        return self.lo, self.hi
-
-    def max_alpha_in(self, lo: float, hi: float) -> float:
-        return self.alpha if (hi >= self.lo and lo <= self.hi) else 0.0
-
     def max_alpha_over(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         return np.where((hi >= self.lo) & (lo <= self.hi), self.alpha, 0.0)
 
@@ -240,9 +222,6 @@ class LevoyTF:
         object.__setattr__(self, "iso", float(self.iso))
         object.__setattr__(self, "radius", float(self.radius))
 
-    def max_alpha_in(self, lo: float, hi: float) -> float:
-        return self.alpha  # depends on the gradient too: conservatively the maximum
-
     def max_alpha_over(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         return np.full(np.shape(lo), self.alpha)
 
@@ -270,6 +249,7 @@ class LevoyTF:
 
 
 TransferFunction = LinearTF | WindowTF | LevoyTF
+TF_CLASSES = (LinearTF, WindowTF, LevoyTF)
 
 
 def parse_points(text: str) -> np.ndarray:

@@ -1,8 +1,9 @@
 """Classification of samples in either order, with optional shading.
 
-A *classifier* is a plain callable ``classify(p, x) -> (colour, alpha)`` of
-unit-cube points p and world points x, built once per render outside the
-recorded loop (only Dr.Jit values and callables may be read inside it):
+A *classifier* is a plain callable ``classify(p, x, V) -> (colour, alpha)``
+of unit-cube points p, world points x and directions V towards the camera,
+built once per render outside the recorded loop (only Dr.Jit values and
+callables may be read inside it):
 
 * ``post``: resample the data (and its gradient, when the TF or shading
   needs it), classify, shade;
@@ -10,21 +11,19 @@ recorded loop (only Dr.Jit values and callables may be read inside it):
   camera's viewing direction fixed) into an RGBA grid by the same kernels,
   then resampled per sample, trilinear or Goss.
 
-The pre-classified grid is built in Dr.Jit and cached on the grid per TF,
-interpolation, shading, lights and view; its float64 twin is
-:func:`classify_voxels_ref`.
+The pre-classified grid is built in Dr.Jit (:func:`classified_lookup`; the
+renderer caches it) and its float64 twin is :func:`classify_voxels_ref`.
 """
 
 from __future__ import annotations
-
-import json
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.optics.shade import blinn_phong, blinn_phong_ref, gradient, gradient_ref
+from rcq.optics.shade import blinn_phong, blinn_phong_ref
 from rcq.options import RaycastOptions
+from rcq.volume.gradient import gradient, gradient_ref
 from rcq.volume.grid import Grid
 from rcq.volume.lookup import PAD, ChannelLookup
 
@@ -46,11 +45,11 @@ def _shade(opts, color, g, V, x, lights):
     return color
 
 
-def post_classifier(grid: Grid, opts: RaycastOptions, lights, V):
-    tex, res, A, h = grid.texture, grid.resolution, _matrix3(grid), grid.voxel_length
+def post_classifier(grid: Grid, opts: RaycastOptions, lights):
+    tex, res, A, h = grid.lookup, grid.resolution, _matrix3(grid), grid.voxel_length
     need_g = opts.needs_gradient
 
-    def classify(p, x):
+    def classify(p, x, V):
         if need_g:
             v, g = gradient(tex, p, res, A, with_value=True)
         else:
@@ -62,7 +61,7 @@ def post_classifier(grid: Grid, opts: RaycastOptions, lights, V):
 
 
 def pre_classifier(rgba_tex, interpolation: str):
-    def classify(p, x):
+    def classify(p, x, V):
         r, g, b, alpha = rgba_tex.eval(p)
         if interpolation == "goss":
             # sum w_i a_i c_i / sum w_i a_i; where every neighbour has a = 0
@@ -124,7 +123,7 @@ def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view, pad: int = 0
     every side (border voxels repeated), for :class:`~rcq.volume.lookup.ChannelLookup`.
     """
     u, x = _voxel_points(grid, pad)
-    tex = grid.texture
+    tex = grid.lookup
     if opts.needs_gradient:
         v, g = gradient(tex, u, grid.resolution, _matrix3(grid), with_value=True)
     else:
@@ -171,31 +170,19 @@ def classify_voxels_ref(grid: Grid, opts: RaycastOptions, lights, view) -> np.nd
     return np.concatenate([rgb, alpha[..., None]], axis=-1)
 
 
-def classified_texture(grid: Grid, opts: RaycastOptions, lights, view):
-    """The pre-classified grid as a 4-channel lookup, cached on ``grid``.
-
-    16 bytes per voxel, padded like the data grid (:mod:`rcq.volume.lookup`);
-    one grid is kept (a 512^3 RGBA grid is 2 GiB).
-    """
-    key = json.dumps(
-        [opts.tf.to_json(), opts.interpolation, opts.shading, repr(opts.phong), opts.storage_bits,
-         opts.alpha_encoding,
-         [repr(li) for li in lights], [round(float(c), 6) for c in view]],
-        sort_keys=True,
-    )
-    cache = grid.classified
-    if key not in cache:
-        cache.clear()
-        flat = classify_voxels(grid, opts, lights, view, pad=PAD)
-        dr.eval(flat)
-        cache[key] = ChannelLookup(flat, grid.resolution, 4)
-    return cache[key]
+def classified_lookup(grid: Grid, opts: RaycastOptions, lights, view) -> ChannelLookup:
+    """The pre-classified grid as a 4-channel lookup, 16 bytes per voxel, padded
+    like the data grid (:mod:`rcq.volume.lookup`)."""
+    flat = classify_voxels(grid, opts, lights, view, pad=PAD)
+    dr.eval(flat)
+    return ChannelLookup(flat, grid.resolution, 4)
 
 
-def make_classifier(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0), V=None):
-    """The classifier for these options, or None in physical mode."""
+def make_classifier(grid: Grid, opts: RaycastOptions, lights=(), rgba: ChannelLookup | None = None):
+    """The classifier for these options (``rgba``: the pre-classified lookup for
+    ``order="pre"``), or None in physical mode."""
     if opts.tf is None:
         return None
     if opts.order == "post":
-        return post_classifier(grid, opts, lights, V)
-    return pre_classifier(classified_texture(grid, opts, lights, view), opts.interpolation)
+        return post_classifier(grid, opts, lights)
+    return pre_classifier(rgba, opts.interpolation)

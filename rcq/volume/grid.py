@@ -40,13 +40,13 @@ class Grid:
     shape_id: str = ""
     phase_g: float | None = 0.0  # HG g (0: isotropic); None: a phase function raycast does not know
     phase_name: str = "IsotropicPhaseFunction"
-    texture: object = field(default=None, repr=False)
-    _classified: dict = field(default_factory=dict, repr=False)
-    skip_cache: dict = field(default_factory=dict, repr=False)
+    #: the data as stored for the kernel (:class:`rcq.volume.lookup.DataLookup`), in ``data_format``
+    lookup: object = field(default=None, repr=False)
+    data_format: str | None = None
+    #: the stored values in float64, for the twins (by format)
     _stored: dict = field(default_factory=dict, repr=False)
     #: per-block (min, max) of the data, by block size (rcq.march.skip)
     block_bounds: dict = field(default_factory=dict, repr=False)
-    texture_format: str = "float32"
 
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -73,12 +73,12 @@ class Grid:
         """
         return float(self.voxel_size.min())
 
-    def make_texture(self, data_format: str = "float32"):
-        """The data lookup (:class:`rcq.volume.lookup.DataLookup`): ``float32``
-        (exact), ``float16`` (half the memory) or ``uint8`` (a quarter)."""
+    def store(self, data_format: str = "float32"):
+        """Store the data for the kernel's lookup (:class:`rcq.volume.lookup.DataLookup`):
+        ``float32`` (exact), ``float16`` (half the memory) or ``uint8`` (a quarter)."""
         from rcq.volume.lookup import PAD, DataLookup
 
-        self.texture = None  # free the old storage before the new one is made
+        self.lookup = None  # free the old storage before the new one is made
 
         def adopt(padded):
             # float32: the padded host copy's interior is the data itself, so
@@ -87,29 +87,22 @@ class Grid:
             self.data = padded[PAD:-PAD, PAD:-PAD, PAD:-PAD]
 
         try:
-            self.texture = DataLookup(self.data, data_format, adopt=adopt)
+            self.lookup = DataLookup(self.data, data_format, adopt=adopt)
         except Exception:
-            self.texture_format = None  # nothing usable: the next render tries again (and says why)
+            self.data_format = None  # nothing usable: the next render tries again (and says why)
             raise
-        self.texture_format = data_format
-        self._classified.clear()
-        self.skip_cache.clear()
-        return self.texture
+        self.data_format = data_format
+        return self.lookup
 
     def stored_data(self) -> np.ndarray:
         """The grid as the lookup stores it, which the float64 twins read: the
         float32 data itself, or the float16 / uint8 values in float64."""
-        if self.texture is None or self.texture_format == "float32":
+        if self.lookup is None or self.data_format == "float32":
             return self.data
-        if self.texture_format not in self._stored:
+        if self.data_format not in self._stored:
             self._stored.clear()
-            self._stored[self.texture_format] = self.texture.stored(self.data)
-        return self._stored[self.texture_format]
-
-    @property
-    def classified(self) -> dict:
-        """Cache of pre-classified textures (see :mod:`rcq.volume.classify`)."""
-        return self._classified
+            self._stored[self.data_format] = self.lookup.stored(self.data)
+        return self._stored[self.data_format]
 
 
 _MATRIX_RE = re.compile(
@@ -132,7 +125,7 @@ def _parse_to_local(desc: str) -> np.ndarray:
 
 
 def _check_memory(shape) -> None:
-    """Refuse a grid whose copies (rcq's array, texture, a pre-classified grid)
+    """Refuse a grid whose copies (rcq's array, lookup, a pre-classified grid)
     would not fit in the available memory, before making them."""
     from rcq.io.volfile import available_memory
 
@@ -142,7 +135,7 @@ def _check_memory(shape) -> None:
     if avail is not None and need > avail:
         z, y, x = shape[:3]
         raise SceneError(
-            f"raycast: a {x}x{y}x{z} grid needs about {need / 2**30:.1f} GiB more (rcq's copy, texture and a "
+            f"raycast: a {x}x{y}x{z} grid needs about {need / 2**30:.1f} GiB more (rcq's copy, lookup and a "
             f"pre-classified grid) but {avail / 2**30:.1f} GiB are available; refusing before allocating"
         )
 
@@ -158,7 +151,7 @@ def volume_shapes(scene) -> list:
 
 
 def find_grid(scene, data_format: str = "float32") -> Grid:
-    """The scene's single heterogeneous-medium grid, checked, with its texture."""
+    """The scene's single heterogeneous-medium grid, checked, stored for its lookup."""
     shapes = volume_shapes(scene)
     if not shapes:
         raise SceneError(
@@ -211,9 +204,9 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
         phase_g=phase_g,
         phase_name=phase_name,
     )
-    del data  # the grid holds it; make_texture may replace it by a view of the padded copy
+    del data  # the grid holds it; store() may replace it by a view of the padded copy
     _check_against_mitsuba(grid, med)
-    grid.make_texture(data_format)
+    grid.store(data_format)
     return grid
 
 
@@ -227,7 +220,7 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> No
     _, _, sigma_t = medium.get_scattering_coefficients(mei)
     theirs = np.array(sigma_t)
     theirs = theirs[0] if theirs.ndim == 2 else theirs
-    ours = trilinear_ref(grid.data, u) * grid.scale  # the float64 twin: no texture needed yet
+    ours = trilinear_ref(grid.data, u) * grid.scale  # the float64 twin: no lookup needed yet
     tol = 2e-3 * float(np.abs(grid.data).max()) * abs(grid.scale) + 1e-6
     err = float(np.abs(ours - theirs).max())
     if err > tol:

@@ -42,8 +42,8 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import OptionError
+from rcq.options import DATA_FORMATS
 
-DATA_FORMATS = ("float32", "float16", "uint8")
 PAD = 3
 
 

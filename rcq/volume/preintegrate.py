@@ -38,7 +38,6 @@ does.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 
@@ -98,7 +97,7 @@ def segment_ref(tf, s_f: float, s_b: float, length_over_h: float, points: int = 
 
 
 class PreintegrationTable:
-    """The table and its lookup; cached per (TF, f, resolution)."""
+    """The table and its bilinear lookup."""
 
     def __init__(self, tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
         t0 = time.perf_counter()
@@ -145,13 +144,10 @@ def auto_resolution(tf, lo: float, hi: float) -> int:
     return int(min(max(2 ** math.ceil(math.log2(max(n, 2))), 256), 4096))
 
 
-def table_for(grid, tf, f: float, n: int, cache: dict) -> PreintegrationTable:
+def make_table(grid, opts) -> PreintegrationTable:
+    """The table for this grid's value range, the options' TF, f and resolution (the renderer caches it)."""
     lo, hi = float(grid.data.min()), float(grid.data.max())
     if hi <= lo:
         hi = lo + 1.0
-    n = n or auto_resolution(tf, lo, hi)
-    key = json.dumps([tf.to_json(), f, n])
-    if key not in cache:
-        cache.clear()
-        cache[key] = PreintegrationTable(tf, lo, hi, n, 1.0 / f)
-    return cache[key]
+    n = opts.preintegration_table or auto_resolution(opts.tf, lo, hi)
+    return PreintegrationTable(opts.tf, lo, hi, n, 1.0 / opts.samples_per_voxel)

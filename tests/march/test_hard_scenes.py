@@ -119,5 +119,5 @@ def test_float16_data_texture(rng, order):
     full = np.array(mi.render(scene, spp=1, seed=1))
     scene.integrator().set_options(data_format="float16")
     half = np.array(mi.render(scene, spp=1, seed=1))
-    assert scene.integrator().renderer.grid(scene).texture_format == "float16"
+    assert scene.integrator().renderer.grid(scene).data_format == "float16"
     assert 0 < np.abs(full - half).max() < 1e-2

@@ -4,11 +4,13 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from rcq.march.march import _local_ray, march, unit_box_interval
-from rcq.march.march_ref import march_ref, unit_box_interval_ref
+from rcq.march.intervals import local_ray, unit_box_interval, unit_box_interval_ref
+from rcq.march.march import march
+from rcq.march.march_ref import march_ref
 from rcq.optics.shade import Light
 from rcq.optics.transfer import LevoyTF, LinearTF, WindowTF
 from rcq.options import RaycastOptions
+from rcq.renderer import make_plan
 from rcq.volume.grid import find_grid
 from tests.conftest import grid_scene
 
@@ -30,8 +32,8 @@ VIEW = (0.0, 0.6, 0.8)
 
 
 def _run(grid, opts, o, d, lights=(), view=VIEW):
-    C, T, steps = march(grid, opts, mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)),
-                 mi.Float(np.inf), True, lights, view)
+    C, T, steps = march(make_plan(grid, opts, lights, view), mi.Point3f(*o.T.astype(np.float32)),
+                        mi.Vector3f(*d.T.astype(np.float32)), mi.Float(np.inf), True)
     return (None if C is None else np.array(C, dtype=np.float64).T), np.array(T, dtype=np.float64), \
         np.array(steps, dtype=np.float64)
 
@@ -40,10 +42,10 @@ def _interval_gap(grid, o, d):
     """|t0 - t0_ref| + |t1 - t1_ref|: the kernel's box interval against float64's.
 
     The kernel's interval comes from its own float32 transform of the ray
-    (``_local_ray``), so that the rounding of a tiny direction component of a
+    (``local_ray``), so that the rounding of a tiny direction component of a
     ray that runs along a face shows up here.
     """
-    _, _, _, tn, tf = _local_ray(grid, mi.Point3f(*o.T.astype(np.float32)),
+    _, _, _, tn, tf = local_ray(grid.to_local, mi.Point3f(*o.T.astype(np.float32)),
                                  mi.Vector3f(*d.T.astype(np.float32)))
     M = grid.to_local
     _, tn_ref, tf_ref = unit_box_interval_ref(o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T)
@@ -179,7 +181,7 @@ def test_interpolation_twin_on_random_neighbourhoods(rng, interpolation):
             pre[..., :3] *= pre[..., 3:]  # the stored, opacity-weighted form
         tex = mi.Texture3f(mi.TensorXf(pre.astype(np.float32)), use_accel=False)
         p = rng.uniform(0.25, 0.75, (500, 3))  # inside the cell between the 8 centres
-        c, a = pre_classifier(tex, interpolation)(mi.Point3f(*p.T.astype(np.float32)), None)
+        c, a = pre_classifier(tex, interpolation)(mi.Point3f(*p.T.astype(np.float32)), None, None)
         c_ref, a_ref = goss_or_trilinear_ref(pre, p, interpolation)
         c = np.array(c).T
         assert np.isfinite(c).all()

@@ -10,6 +10,7 @@ from rcq.analysis.stats import agreement
 from rcq.io.scene import load_scene
 from rcq.march import scatter
 from rcq.march.exact import optical_depth_exact
+from rcq.optics import phase
 from rcq.volume.grid import find_grid
 from tests.conftest import grid_scene, scene_path
 
@@ -26,8 +27,8 @@ def test_hg_matches_mitsuba(rng, g):
     mei.wi = mi.Vector3f(*wi.T.astype(np.float32))
     theirs = np.array(med.phase_function().eval_pdf(mi.PhaseFunctionContext(None), mei,
                                                     mi.Vector3f(*wo.T.astype(np.float32)))[1])
-    ours = np.array(scatter.hg(mi.Float(np.sum(wi * wo, 1).astype(np.float32)), g))
-    ref = scatter.hg_ref(np.sum(wi * wo, 1), g)
+    ours = np.array(phase.hg(mi.Float(np.sum(wi * wo, 1).astype(np.float32)), g))
+    ref = phase.hg_ref(np.sum(wi * wo, 1), g)
     np.testing.assert_allclose(ours, theirs, rtol=1e-4)
     np.testing.assert_allclose(ours, ref, rtol=1e-5)
 
@@ -85,7 +86,7 @@ def test_single_scattering_agrees_with_volpath_max_depth_2(volpath_single):
 def test_wrong_phase_function_is_detected(volpath_single, monkeypatch):
     # Deliberately wrong: isotropic instead of the scene's HG g = 0.3.
     scene, vp = volpath_single
-    monkeypatch.setattr(scatter, "hg", lambda cos_theta, g: scatter.INV_4PI + 0.0 * cos_theta)
+    monkeypatch.setattr(scatter, "hg", lambda cos_theta, g: phase.INV_4PI + 0.0 * cos_theta)
     verdict, _ = agreement(_raycast(scene), vp, alpha=0.001, floor=_floor(vp, scene))
     print(verdict)
     assert not verdict.passed, str(verdict)

@@ -114,11 +114,11 @@ def test_pre_classified_grid_is_built_once_per_tf():
     scene = load_scene(scene_path("iso.xml"), order="pre", res="8")
     renderer = scene.integrator().renderer
     render(scene)
-    grid = renderer.grid(scene)
-    (first,) = grid.classified.values()
+    first = renderer.caches["classified"].value
+    assert first is not None
     render(scene)
-    assert next(iter(grid.classified.values())) is first  # reused, not rebuilt
+    assert renderer.caches["classified"].value is first  # reused, not rebuilt
     renderer.set_options(tf=WindowTF(40.0, 60.0))
     render(scene)
-    (second,) = grid.classified.values()  # rebuilt for the new TF, the old one dropped
-    assert second is not first
+    second = renderer.caches["classified"].value  # rebuilt for the new TF, the old one dropped
+    assert second is not first and second is not None

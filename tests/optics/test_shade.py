@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from rcq.errors import OptionError
-from rcq.optics.shade import Light, Phong, blinn_phong, blinn_phong_ref, gradient, gradient_ref
+from rcq.optics.shade import Light, Phong, blinn_phong, blinn_phong_ref
+from rcq.options import RaycastOptions
+from rcq.volume.gradient import gradient, gradient_ref
 
 
 def _p3(a):
@@ -63,7 +65,7 @@ def test_diffuse_is_lambert_and_two_sided():
     V = mi.Vector3f(1, 0, 0)
     light = [Light("directional", (-1.0, -1.0, 0.0), (2.0, 2.0, 2.0))]
     for gx in (1.0, -1.0):
-        out = blinn_phong(c, mi.Vector3f(gx, 0, 0), V, mi.Point3f(0, 0, 0), light, Phong(0.1, 0.5, 0.0))
+        out = blinn_phong(c, mi.Vector3f(gx, 0, 0), V, mi.Point3f(0, 0, 0), light, Phong(0.1, 0.5, 0.0, 32.0))
         expected = np.array([1.0, 0.5, 0.25]) * (0.1 + 0.5 * 2.0 / np.sqrt(2))
         np.testing.assert_allclose(np.array(out).ravel(), expected, rtol=1e-6)
 
@@ -76,12 +78,12 @@ def test_point_light_falls_off_with_distance_squared():
 
 @pytest.mark.parametrize("kw", [{"ambient": -1.0}, {"diffuse": float("nan")}, {"shininess": 0.5}])
 def test_phong_validation(kw):
-    with pytest.raises(OptionError):
-        Phong(**kw)
+    with pytest.raises(OptionError, match=next(iter(kw))):
+        RaycastOptions(**kw)
 
 
 def test_no_light_means_ambient_only():
     out = blinn_phong(mi.Color3f(1, 1, 1), mi.Vector3f(0, 0, 1), mi.Vector3f(0, 0, 1),
-                      mi.Point3f(0, 0, 0), [], Phong())
+                      mi.Point3f(0, 0, 0), [], Phong(0.2, 0.7, 0.3, 32.0))
     dr.eval(out)
     np.testing.assert_allclose(np.array(out).ravel(), [0.2, 0.2, 0.2], rtol=1e-6)

@@ -7,7 +7,7 @@ import pytest
 
 from rcq.errors import OptionError
 from rcq.io.scene import render
-from rcq.optics.shade import gradient, gradient_ref
+from rcq.volume.gradient import gradient, gradient_ref
 from rcq.volume.grid import trilinear_ref
 from rcq.volume.lookup import DATA_FORMATS, DataLookup
 from tests.conftest import grid_scene

@@ -115,5 +115,5 @@ def test_preintegration_option_errors():
         RaycastOptions(order="preintegrated")
     with pytest.raises(OptionError, match="neither"):
         RaycastOptions(order="preintegrated", tf=WindowTF(0, 1), shading="phong")
-    with pytest.raises(OptionError, match="'preintegration_table' must be an integer from 16 to 4096"):
+    with pytest.raises(OptionError, match="'preintegration_table' must be 0 \\(auto\\) or an integer from 16 to 4096"):
         RaycastOptions(order="preintegrated", tf=WindowTF(0, 1), preintegration_table=8)

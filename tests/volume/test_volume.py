@@ -26,7 +26,7 @@ def test_texture_matches_twin_and_mitsuba(rng):
     assert grid.resolution == shape[::-1]
     # Points over the whole box and beyond it (clamping at the border).
     u = rng.uniform(-0.2, 1.2, (3000, 3))
-    ours = np.array(grid.texture.eval(mi.Point3f(*u.T.astype(np.float32)))[0], dtype=np.float64)
+    ours = np.array(grid.lookup.eval(mi.Point3f(*u.T.astype(np.float32)))[0], dtype=np.float64)
     ref = trilinear_ref(data, u)
     assert np.abs(ours - ref).max() < 1e-5 * 3
     # Mitsuba's own medium at the same (inside) points, in world space.
