@@ -64,3 +64,29 @@ def test_reregistered_after_variant_switch():
 def test_scalar_variant_is_refused_clearly():
     with pytest.raises(rcq.BackendError, match="JIT variant"):
         rcq.set_variant("scalar_rgb")
+
+
+def test_integrator_class_is_module_level_and_isinstance():
+    from rcq.plugins import raycast
+
+    integ = mi.load_dict({"type": "raycast"})
+    assert isinstance(integ, raycast.RaycastIntegrator) and isinstance(integ, mi.SamplingIntegrator)
+
+    class Counting(raycast.RaycastIntegrator):  # subclassable like any Mitsuba Python integrator
+        calls = 0
+
+        def sample(self, *args, **kw):
+            Counting.calls += 1
+            return super().sample(*args, **kw)
+
+    mi.register_integrator("rcq_counting", Counting)
+    scene = mi.load_dict(grid_scene(np.full((4, 4, 4), 0.5), integrator={"type": "rcq_counting"}, res=(4, 4)))
+    mi.render(scene, spp=1)
+    assert Counting.calls == 1
+    try:
+        rcq.set_variant("llvm_ad_mono")  # the module is re-imported: its class derives from mono's base
+        assert raycast.RaycastIntegrator.__mro__[1] is mi.SamplingIntegrator
+        assert isinstance(mi.load_dict({"type": "raycast"}), raycast.RaycastIntegrator)
+    finally:
+        rcq.set_variant("llvm_ad_rgb")
+    assert isinstance(mi.load_dict({"type": "raycast"}), raycast.RaycastIntegrator)

@@ -1,0 +1,73 @@
+"""The segment layout, against hand-computed cases, in Dr.Jit and in float64."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.march import segments
+
+
+def _dr(j, t0, t1, dt, offset):
+    n = segments.count(mi.Float(t0), mi.Float(t1), mi.Float(dt), mi.Float(offset))
+    s, e = segments.bounds(mi.Float(j), mi.Float(t0), mi.Float(t1), mi.Float(dt), n, mi.Float(offset))
+    return float(n[0]), float(s[0]), float(e[0])
+
+
+def _np(j, t0, t1, dt, offset):
+    n = segments.count(t0, t1, dt, offset, xp=segments.NUMPY)
+    s, e = segments.bounds(np.float64(j), t0, t1, dt, n, offset, xp=segments.NUMPY)
+    return float(n), float(s), float(e)
+
+
+@pytest.mark.parametrize("impl", [_dr, _np], ids=["drjit", "numpy"])
+@pytest.mark.parametrize("offset, expected", [
+    # [1, 2.25] at dt = 0.5: n = ceil(1.25 / 0.5) = 3; two whole segments, the last 0.25 long, ending at t1.
+    (0.0, [(1.0, 1.5), (1.5, 2.0), (2.0, 2.25)]),
+    # jitter offset 0.25: cuts at 1 - 0.25 + 0.5 j; n = ceil(1.5 / 0.5) = 3; the first 0.25 long.
+    (0.25, [(1.0, 1.25), (1.25, 1.75), (1.75, 2.25)]),
+])
+def test_hand_computed_layout(impl, offset, expected):
+    for j, (s_exp, e_exp) in enumerate(expected):
+        n, s, e = impl(j, 1.0, 2.25, 0.5, offset)
+        assert n == len(expected) and (s, e) == (s_exp, e_exp)  # values exact in binary
+
+
+def test_exact_multiple_has_no_empty_last_segment():
+    # [0, 2] at dt = 0.5: n = 4 exactly, the last segment whole (not an extra one of length 0).
+    assert _np(3, 0.0, 2.0, 0.5, 0.0) == (4.0, 1.5, 2.0)
+    assert _dr(3, 0.0, 2.0, 0.5, 0.0) == (4.0, 1.5, 2.0)
+
+
+def test_segments_tile_the_interval(rng):
+    t0 = rng.uniform(-5, 5, 500)
+    t1 = t0 + rng.uniform(1e-3, 10, 500)
+    dt = rng.uniform(0.01, 1, 500)
+    offset = rng.uniform(0, 1, 500) * dt
+    n = segments.count(t0, t1, dt, offset, xp=segments.NUMPY)
+    prev_e = t0.copy()
+    for j in range(int(n.max())):
+        live = j < n
+        s, e = segments.bounds(np.float64(j), t0, t1, dt, n, offset, xp=segments.NUMPY)
+        assert np.all(np.abs(s - prev_e)[live] < 1e-12)  # each starts where the last ended
+        inner = live & (j > 0) & (j < n - 1)
+        assert np.allclose((e - s)[inner], dt[inner])  # whole steps between the first and the last
+        assert np.all((e - s)[live] > 0)
+        prev_e = np.where(live, e, prev_e)
+    assert np.allclose(prev_e, t1, rtol=0, atol=1e-12)  # the last ends at t1
+
+
+def test_kernel_and_float64_cut_the_same_way(rng):
+    t0 = rng.uniform(0, 3, 1000).astype(np.float32)
+    t1 = (t0 + rng.uniform(0.1, 4, 1000)).astype(np.float32)
+    dt = np.float32(0.137)
+    j = rng.integers(0, 20, 1000).astype(np.float32)
+    n_dr = segments.count(mi.Float(t0), mi.Float(t1), mi.Float(dt))
+    s_dr, e_dr = segments.bounds(mi.Float(j), mi.Float(t0), mi.Float(t1), mi.Float(dt), n_dr)
+    dr.eval(s_dr, e_dr)
+    n = segments.count(t0.astype(np.float64), t1.astype(np.float64), float(dt), xp=segments.NUMPY)
+    s, e = segments.bounds(j.astype(np.float64), t0.astype(np.float64), t1.astype(np.float64), float(dt), n,
+                           xp=segments.NUMPY)
+    live = j < n
+    assert np.allclose(np.array(s_dr)[live], s[live], atol=1e-5) and np.allclose(np.array(e_dr)[live], e[live],
+                                                                                  atol=1e-5)
