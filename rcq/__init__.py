@@ -12,7 +12,8 @@ _backend.configure_llvm()
 import mitsuba as _mi  # noqa: E402  (must follow configure_llvm)
 
 from rcq.errors import BackendError, OptionError, RcqError, SceneError  # noqa: E402
-from rcq.optics.sequences import composite, composite_int_ref, composite_ref  # noqa: E402
+from rcq.optics.composite.api import composite  # noqa: E402
+from rcq.optics.composite.twins import composite_int_ref, composite_ref  # noqa: E402
 from rcq.registry import register  # noqa: E402
 
 __version__ = "0.1.0"

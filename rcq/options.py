@@ -11,14 +11,13 @@ import math
 from dataclasses import dataclass, replace
 
 from rcq.errors import OptionError
+from rcq.optics.composite import COMPOSITINGS, ROUNDINGS
 from rcq.optics.shade import Phong
 from rcq.optics.transfer import TransferFunction
 
 ORDERS = ("post", "pre", "preintegrated")
 INTERPOLATIONS = ("trilinear", "goss")
 SHADINGS = ("none", "phong")
-COMPOSITINGS = ("front_to_back", "back_to_front")
-ROUNDINGS = ("nearest", "truncate")
 ALPHA_ENCODINGS = ("linear", "sqrt")
 F_MIN, F_MAX = 0.5, 64.0
 

@@ -101,11 +101,12 @@ def test_goss_interpolation_property(rgba, alpha8, p):
 @SETTINGS
 @given(st.lists(colors, min_size=1, max_size=40), st.integers(1, 32), st.sampled_from(["nearest", "truncate"]))
 def test_quantization_property(x, bits, rounding):
-    from rcq.optics import fixedpoint as fx
+    from rcq.optics.composite import fixed as fx
+    from rcq.optics.composite import twins
 
     x = np.array(x, dtype=np.float32)
     k = np.array(fx.quantize(mi.Float(x), bits, rounding), dtype=np.uint64)
-    ref = [fx.quantize_int_ref(float(v), bits, rounding) for v in x]
+    ref = [twins.quantize_int_ref(float(v), bits, rounding) for v in x]
     assert k.tolist() == ref
     assert np.all(k <= 2**bits)
     assert np.all(np.abs(k / 2.0**bits - x) <= (0.5 if rounding == "nearest" else 1.0) * 2.0**-bits + 1e-12)

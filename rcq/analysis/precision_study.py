@@ -15,7 +15,7 @@
 * ``precision.json``: every number above.
 
 The reference is the float mode: compensated float32, within 1e-6 of the
-float64 twin on these sequences (``tests/optics/test_fixedpoint.py``), far
+float64 twin on these sequences (``tests/optics/test_composite_api.py``), far
 below the 1/255 unit. The scene must have ``<default>``s named ``fog`` (the
 fog opacity per voxel), as ``scenes/fog.xml`` has; bits, storage and order are
 set as raycast options.

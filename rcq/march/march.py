@@ -24,7 +24,7 @@ import numpy as np
 
 from rcq.march.scatter import make_source
 from rcq.march.skip import occupied_interval, skipper_for
-from rcq.optics import compositors
+from rcq.optics import composite
 from rcq.optics.opacity import neg_log1m
 from rcq.options import RaycastOptions
 from rcq.volume.classify import make_classifier
@@ -114,7 +114,7 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
         source = make_source(grid, lights, scatter[0], scatter[1], dr.opaque(mi.Float, h / f_shadow), d)
     with_color = classify is not None or source is not None or lookup is not None
-    comp = compositors.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination,
+    comp = composite.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination,
                             with_color)
     reverse = comp.reverse
     acc = comp.init(dr.width(t0), background)

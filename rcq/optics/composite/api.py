@@ -1,11 +1,9 @@
-"""Compositing of given sample sequences: the public precision-study API.
+"""Compositing of given sample sequences: :func:`rcq.composite`, the precision-study API.
 
-:func:`composite` runs the ray caster's own compositing kernels
-(:mod:`rcq.optics.compositors`) on NumPy arrays, so that a precision study
-and the integrator share one implementation. Twins:
-:func:`composite_ref` (float64, no rounding) and :func:`composite_int_ref`
-(fixed point in Python's unbounded integers; the kernel equals it bit for
-bit).
+:func:`composite` runs the ray caster's own compositing strategies
+(:func:`rcq.optics.composite.make`) on NumPy arrays, so that a precision
+study and the integrator share one implementation. Its twins are in
+:mod:`rcq.optics.composite.twins`.
 """
 
 from __future__ import annotations
@@ -15,16 +13,16 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import OptionError
-from rcq.optics import fixedpoint as fx
-from rcq.optics.compositors import COMPOSITINGS, make
+from rcq.optics.composite import COMPOSITINGS, ROUNDINGS, make
 from rcq.optics.opacity import neg_log1m
 
 
-def _check(colors, alphas, background, compositing, accumulation_bits, rounding):
+def check_inputs(colors, alphas, background, compositing, accumulation_bits, rounding):
+    """Validate :func:`composite`'s arguments; returns float64 ``(colors, alphas, background)``."""
     if compositing not in COMPOSITINGS:
         raise OptionError(f"composite: 'compositing' must be one of {COMPOSITINGS} (got {compositing!r})")
-    if rounding not in fx.ROUNDINGS:
-        raise OptionError(f"composite: 'rounding' must be one of {fx.ROUNDINGS} (got {rounding!r})")
+    if rounding not in ROUNDINGS:
+        raise OptionError(f"composite: 'rounding' must be one of {ROUNDINGS} (got {rounding!r})")
     if not (isinstance(accumulation_bits, (int, np.integer)) and 0 <= accumulation_bits <= 32):
         raise OptionError(f"composite: 'accumulation_bits' must be an integer from 0 to 32 (got {accumulation_bits!r})")
     a = np.asarray(alphas, dtype=np.float64)
@@ -79,7 +77,7 @@ def composite(colors, alphas, background=None, *, compositing: str = "front_to_b
         the accumulated opacity), and the accumulated opacity A (rays,) for
         front to back (None back to front, which keeps no A).
     """
-    c, a, bg = _check(colors, alphas, background, compositing, accumulation_bits, rounding)
+    c, a, bg = check_inputs(colors, alphas, background, compositing, accumulation_bits, rounding)
     rays, n = a.shape
     comp = make(compositing, int(accumulation_bits), rounding, 0.0, True)
     bg_dr = None
@@ -90,8 +88,9 @@ def composite(colors, alphas, background=None, *, compositing: str = "front_to_b
     if accumulation_bits:
         # Read the integer buffer itself: k / 2^N is exact in float64.
         scale = 1.0 / float(2**accumulation_bits)
-        C = np.stack([np.array(getattr(acc, f"C{j}"), dtype=np.uint64) for j in range(3)], -1) * scale
-        T = None if comp.reverse else 1.0 - np.array(acc.A, dtype=np.uint64) * scale
+        Ck, Ak = comp.buffer(acc)
+        C = np.stack([np.array(x, dtype=np.uint64) for x in Ck], -1) * scale
+        T = None if Ak is None else 1.0 - np.array(Ak, dtype=np.uint64) * scale
     else:
         Cd, Td = comp.finish(acc)
         C = np.array(Cd, dtype=np.float64).T
@@ -101,63 +100,3 @@ def composite(colors, alphas, background=None, *, compositing: str = "front_to_b
     if bg is not None:
         C = C + T[:, None] * bg
     return C, 1.0 - T
-
-
-def composite_ref(colors, alphas, background=None, *, compositing: str = "front_to_back"):
-    """float64 twin of :func:`composite` in float mode (the report's loops, literally)."""
-    c, a, bg = _check(colors, alphas, background, compositing, 0, "nearest")
-    rays, n = a.shape
-    if compositing == "front_to_back":
-        C, A = np.zeros((rays, 3)), np.zeros(rays)
-        for k in range(n):
-            C += (a[:, k] * (1 - A))[:, None] * c[:, k]
-            A += a[:, k] * (1 - A)
-        if bg is not None:
-            C += (1 - A)[:, None] * bg
-        return C, A
-    C = np.zeros((rays, 3)) if bg is None else bg.copy()
-    for k in range(n - 1, -1, -1):
-        C = C * (1 - a[:, k])[:, None] + c[:, k] * a[:, k][:, None]
-    return C, None
-
-
-def composite_int_ref(colors, alphas, background=None, *, compositing: str = "front_to_back",
-                      accumulation_bits: int = 8, rounding: str = "nearest"):
-    """Integer twin of :func:`composite` in fixed point (Python ints, exact).
-
-    Inputs are first made float32, as the kernel receives them.
-    """
-    c, a, bg = _check(colors, alphas, background, compositing, accumulation_bits, rounding)
-    bits = int(accumulation_bits)
-    if bits == 0:
-        raise OptionError("composite_int_ref: accumulation_bits must be 1 to 32")
-    c32 = c.astype(np.float32).astype(np.float64)
-    a32 = a.astype(np.float32)
-    # The kernel turns alpha into tau and back (neg_log1m, one_minus_exp) in
-    # float32 before quantizing: reproduce that exactly with the kernels.
-    from rcq.optics.opacity import one_minus_exp
-
-    a_used = np.array(one_minus_exp(dr.minimum(neg_log1m(mi.Float(a32.ravel())), 1e6)),
-                      dtype=np.float64).reshape(a.shape)
-    q = lambda x: fx.quantize_int_ref(x, bits, rounding)  # noqa: E731
-    rays, n = a.shape
-    C_out = np.zeros((rays, 3))
-    A_out = np.zeros(rays)
-    one = 1 << bits
-    for r in range(rays):
-        if compositing == "front_to_back":
-            C, A = [0, 0, 0], 0
-            for k in range(n):
-                C, A = fx.ftb_step_int_ref(C, A, [q(x) for x in c32[r, k]], q(a_used[r, k]), bits, rounding)
-            C_out[r] = [x / one for x in C]
-            A_out[r] = A / one
-        else:
-            C = [0, 0, 0] if bg is None else [q(float(np.float32(x))) for x in bg[r]]
-            for k in range(n - 1, -1, -1):
-                C = fx.btf_step_int_ref(C, [q(x) for x in c32[r, k]], q(a_used[r, k]), bits, rounding)
-            C_out[r] = [x / one for x in C]
-    if compositing == "front_to_back":
-        if bg is not None:
-            C_out = C_out + (1.0 - A_out)[:, None] * bg
-        return C_out, A_out
-    return C_out, None

@@ -1,10 +1,11 @@
-"""Float front-to-back compositing: fog, and the float64 twin."""
+"""Float compositing kernels (rcq.optics.composite.floating): fog, and the float64 twin."""
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.optics.composite import FrontToBack, front_to_back_ref, ftb_step
+from rcq.optics.composite.floating import FrontToBack, ftb_step
+from rcq.optics.composite.twins import composite_ref
 from rcq.optics.opacity import neg_log1m
 
 
@@ -57,7 +58,8 @@ def test_random_sequences_match_twin(rng):
             dr.eval(acc)
     T = np.array(acc.transmittance(), dtype=np.float64)
     C = np.array(acc.C, dtype=np.float64).T + T[:, None] * bg
-    C_ref, T_ref = front_to_back_ref(colors, alphas32.astype(np.float64), bg)
+    C_ref, A_ref = composite_ref(colors, alphas32.astype(np.float64), bg)
+    T_ref = 1.0 - A_ref
     # float32 per-sample rounding (a few ulps) accumulated over at most a
     # few effective samples, compensated: 1e-5 absolute is generous.
     assert np.abs(T - T_ref).max() < 1e-5
