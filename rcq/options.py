@@ -24,8 +24,7 @@ import numpy as np
 
 from rcq.errors import OptionError
 from rcq.optics import transfer
-from rcq.optics.compositors import COMPOSITINGS
-from rcq.optics.fixedpoint import ROUNDINGS
+from rcq.optics.composite import COMPOSITINGS, ROUNDINGS
 from rcq.optics.shade import Phong
 
 ORDERS = ("post", "pre", "preintegrated")

@@ -22,7 +22,7 @@ from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march
 from rcq.march.scatter import make_source
 from rcq.march.skip import Skipper, empty_blocks
-from rcq.optics import compositors
+from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier
 from rcq.volume.grid import Grid, find_grid
@@ -88,7 +88,7 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
             skipper = None  # nothing to skip: keep the kernel free of the block walk
     classify = None if opts.order == "preintegrated" else make_classifier(grid, opts, lights, rgba)
     with_color = classify is not None or table is not None or source is not None
-    comp = compositors.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination, with_color)
+    comp = composite.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination, with_color)
     return MarchPlan(grid, opts, comp, classify=classify, table=table, source=source, skipper=skipper)
 
 
@@ -130,16 +130,16 @@ class VolumeRenderer:
             return
         if float(g.data.min()) < 0.0:
             warnings.warn(
-                f"raycast: the sigma_t grid holds negative values (min {float(g.data.min()):.3g}); physical "
+                f"the sigma_t grid holds negative values (min {float(g.data.min()):.3g}); physical "
                 "mode clamps extinction at 0 (as volpath's majorant-based tracking cannot use them either)",
                 stacklevel=3,
             )
         if g.albedo is None:
-            warnings.warn("raycast: the medium's albedo is not a constant; physical mode renders "
+            warnings.warn("the medium's albedo is not a constant; physical mode renders "
                           "absorption only (no scattering)", stacklevel=3)
         elif g.albedo != 0.0 and not scene_lights(scene):
             warnings.warn(
-                f"raycast: albedo {g.albedo} but no 'directional' or 'point' emitter: physical mode "
+                f"albedo {g.albedo} but no 'directional' or 'point' emitter: physical mode "
                 "scatters only those lights' light (not the environment's), so none is added",
                 stacklevel=3,
             )
@@ -153,7 +153,7 @@ class VolumeRenderer:
             return None
         if g.phase_g is None:
             raise SceneError(
-                f"raycast: single scattering knows the 'isotropic' and 'hg' phase functions, not {g.phase_name}"
+                f"single scattering knows the 'isotropic' and 'hg' phase functions, not {g.phase_name}"
             )
         return (float(g.albedo), float(g.phase_g))
 
@@ -163,7 +163,7 @@ class VolumeRenderer:
             lights = scene_lights(scene)
             if not lights:
                 raise SceneError(
-                    f"raycast: shading={self.options.shading!r} needs a 'directional' or 'point' "
+                    f"shading={self.options.shading!r} needs a 'directional' or 'point' "
                     "emitter in the scene (the environment does not light the shading model)"
                 )
             return lights, view_direction(scene)
@@ -206,7 +206,7 @@ class VolumeRenderer:
         aovs = []
         if self.options.opacity_aov:
             if T is None:
-                raise OptionError("raycast: opacity_aov needs compositing='front_to_back' (back to front keeps no A)")
+                raise OptionError("opacity_aov needs compositing='front_to_back' (back to front keeps no A)")
             aovs = [1.0 - T]
         return L, aovs
 

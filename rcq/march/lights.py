@@ -41,7 +41,7 @@ def scene_lights(scene) -> list[Light]:
             continue
         else:
             raise SceneError(
-                f"raycast: shading knows 'directional' and 'point' emitters, not {name}; "
+                f"shading knows 'directional' and 'point' emitters, not {name}; "
                 "remove it or use shading='none'"
             )
     return lights

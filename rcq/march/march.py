@@ -41,7 +41,7 @@ class MarchPlan:
     ``classify(p, x, V)``: colour and opacity (TF modes other than
     pre-integrated); ``table``: the pre-integration table; ``source(x, wi)``:
     the single-scattering source (physical mode); ``compositor``: see
-    :mod:`rcq.optics.compositors`; ``skipper``: block flags, or None.
+    :mod:`rcq.optics.composite`; ``skipper``: block flags, or None.
     """
 
     grid: Grid

@@ -256,18 +256,18 @@ def parse_points(text: str) -> np.ndarray:
     """Parse ``"v r g b a; v r g b a; ..."`` into a (K, 5) array."""
     rows = [r.strip() for r in str(text).replace("\n", ";").split(";") if r.strip()]
     if not rows:
-        raise OptionError("raycast: 'tf_points' is empty; expected 'v r g b a; v r g b a; ...'")
+        raise OptionError("transfer function: 'tf_points' is empty; expected 'v r g b a; v r g b a; ...'")
     out = []
     for row in rows:
         parts = row.replace(",", " ").replace(":", " ").split()
         if len(parts) != 5:
             raise OptionError(
-                f"raycast: 'tf_points' row {row!r} must have 5 numbers (value r g b alpha)"
+                f"transfer function: 'tf_points' row {row!r} must have 5 numbers (value r g b alpha)"
             )
         try:
             out.append([float(p) for p in parts])
         except ValueError:
-            raise OptionError(f"raycast: 'tf_points' row {row!r} holds a non-number") from None
+            raise OptionError(f"transfer function: 'tf_points' row {row!r} holds a non-number") from None
     return np.array(out)
 
 
@@ -295,10 +295,10 @@ def from_json(obj: dict) -> TransferFunction:
 def load(path: str) -> TransferFunction:
     """Read a TF from a JSON file."""
     if not os.path.isfile(path):
-        raise OptionError(f"raycast: transfer-function file 'tf' = {path!r} does not exist")
+        raise OptionError(f"transfer-function file 'tf' = {path!r} does not exist")
     try:
         with open(path) as fh:
             obj = json.load(fh)
     except json.JSONDecodeError as exc:
-        raise OptionError(f"raycast: transfer-function file {path!r} is not valid JSON: {exc}") from None
+        raise OptionError(f"transfer-function file {path!r} is not valid JSON: {exc}") from None
     return from_json(obj)

@@ -127,17 +127,17 @@ class DataLookup:
         (Z + 6, Y + 6, X + 6) before it is copied to the device, so that the
         caller can drop its own copy of ``data`` and keep a view instead."""
         if data_format not in DATA_FORMATS:
-            raise OptionError(f"raycast: 'data_format' must be one of {', '.join(DATA_FORMATS)} "
+            raise OptionError(f"'data_format' must be one of {', '.join(DATA_FORMATS)} "
                               f"(got {data_format!r})")
         self.format = data_format
         Z, Y, X = data.shape
         if (X + 2 * PAD) * (Y + 2 * PAD) * (Z + 2 * PAD) >= 2**32:
-            raise OptionError(f"raycast: a {X}x{Y}x{Z} grid has more voxels than 32-bit indices reach "
+            raise OptionError(f"a {X}x{Y}x{Z} grid has more voxels than 32-bit indices reach "
                               "(about 1600^3); crop or downsample it")
         self.res = (X, Y, Z)
         self.lo, self.step = 0.0, 1.0
         if data_format == "float16" and float(np.abs(data).max(initial=0.0)) > 65504.0:
-            raise OptionError(f"raycast: data_format='float16' holds magnitudes up to 65504; this grid reaches "
+            raise OptionError(f"data_format='float16' holds magnitudes up to 65504; this grid reaches "
                               f"{float(np.abs(data).max()):.6g} (use 'float32', or 'uint8' over its range)")
         if data_format == "uint8":
             lo, hi = float(data.min()), float(data.max())
