@@ -5,11 +5,9 @@ from __future__ import annotations
 import os
 import platform
 import subprocess
-import sys
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # for git_rev only: rcq runs as installed
 
 
 def sphere_density(n: int = 256):

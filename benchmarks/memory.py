@@ -22,7 +22,6 @@ ORDERS = ("post", "pre", "preintegrated")
 
 CHILD = r"""
 import resource, sys, time
-sys.path.insert(0, {here!r})
 import rcq, drjit as dr, mitsuba as mi
 rcq.set_variant("llvm_ad_rgb")
 from common import BENCH_TF, sphere_density, volume_scene
@@ -50,8 +49,9 @@ def main(argv=None) -> int:
     rows = []
     for order in ORDERS:
         for fmt in ("float32", "float16", "uint8"):
-            code = CHILD.format(here=here, n=args.n, order=order, fmt=fmt)
-            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1200)
+            code = CHILD.format(n=args.n, order=order, fmt=fmt)
+            # run in benchmarks/, whose common.py the child imports (python -c puts its cwd first on sys.path)
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1200, cwd=here)
             if out.returncode != 0:
                 print(order, fmt, "FAILED", out.stderr[-500:])
                 continue

@@ -17,10 +17,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
-from common import ROOT, git_rev, machine
+from common import git_rev, machine
 
 RATES = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 
@@ -35,6 +34,7 @@ def main(argv=None) -> int:
     import numpy as np
 
     import rcq
+    import rcq.scenes
 
     rcq.set_variant("llvm_ad_rgb")
     from rcq.analysis.plots import _plt
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     out = {"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "res": args.res}
     curves = {}
     for scene in ("iso.xml", "layers.xml"):
-        path = os.path.join(ROOT, "scenes", scene)
+        path = rcq.scenes.path(scene)
         ref = render(load_scene(path, f="64", res=res))
         for label, order, interp in (("post", "post", "trilinear"), ("pre/Goss", "pre", "goss"),
                                      ("preintegrated", "preintegrated", "trilinear")):
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
             print(f"table {kind} {n}x{n}: {t.build_seconds:.3f} s, {t.bytes / 2**20:.0f} MiB")
     out["table_builds"] = builds
 
-    absorb = os.path.join(ROOT, "scenes", "absorb.xml")
+    absorb = rcq.scenes.path("absorb.xml")
 
     def img(jitter, spp, f=1.0):
         s = load_scene(absorb, res="64", spp=str(spp))

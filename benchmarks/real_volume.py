@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import time
 
-from common import ROOT, git_rev, machine
+from common import git_rev, machine
 
 
 def main(argv=None) -> int:
@@ -30,19 +29,16 @@ def main(argv=None) -> int:
     import rcq
 
     rcq.set_variant("llvm_ad_rgb")
-    import sys
-
-    sys.path.insert(0, ROOT)
+    import rcq.scenes
     from rcq.io.scene import load_scene, render
-    from scenes import generate
 
-    generate.ensure(["mni"])
+    mni = rcq.scenes.path("mni.xml")  # its grid is made on first use
     rows = []
     for order, interp in (("post", "trilinear"), ("pre", "goss"), ("preintegrated", "trilinear")):
         for shading in ("none", "phong"):
             if order == "preintegrated" and shading == "phong":
                 continue
-            scene = load_scene(os.path.join(ROOT, "scenes", "mni.xml"), order=order, shading=shading,
+            scene = load_scene(mni, order=order, shading=shading,
                                res=str(args.res), f="2")
             r = scene.integrator().renderer
             r.set_options(interpolation=interp)

@@ -43,13 +43,28 @@ def _friendly(exc: BaseException) -> str:
     return text.strip().splitlines()[-1] if text.strip() else type(exc).__name__
 
 
+def _scene_file(arg: str) -> str:
+    """A scene argument as a file: an existing path as given, else a bundled scene's name
+    (``demo`` or ``demo.xml``, see :mod:`rcq.scenes`), its data generated on first use."""
+    if os.path.exists(arg) or os.sep in arg or "/" in arg:
+        return arg
+    import rcq.scenes
+
+    if arg in rcq.scenes.names() or f"{arg}.xml" in rcq.scenes.names():
+        return rcq.scenes.path(arg)
+    from rcq.errors import SceneError
+
+    bundled = ", ".join(n[:-4] for n in rcq.scenes.names())
+    raise SceneError(f"scene file {arg!r} does not exist, and no bundled scene has that name ({bundled})")
+
+
 def cmd_render(args) -> int:
     import rcq
     from rcq.io import images as io
     from rcq.io.scene import load_scene, render
 
     rcq.set_variant(args.variant)
-    scene = load_scene(args.scene, **_defines(args.define))
+    scene = load_scene(_scene_file(args.scene), **_defines(args.define))
     t0 = time.perf_counter()
     img = render(scene, spp=args.spp)
     seconds = time.perf_counter() - t0
@@ -70,7 +85,7 @@ def cmd_sweep(args) -> int:
 
     rcq.set_variant(args.variant)
     params = [parse_param(p) for p in args.param or []]
-    result = run_sweep(args.scene, params, args.output, defines=_defines(args.define), spp=args.spp,
+    result = run_sweep(_scene_file(args.scene), params, args.output, defines=_defines(args.define), spp=args.spp,
                        reference=_defines(args.reference) or None, progress=lambda line: print(line, flush=True))
     print(f"{len(result.records)} renders -> {args.output}/results.json, results.csv, contact_sheet.png")
     return 0
@@ -92,8 +107,9 @@ def cmd_compare(args) -> int:
 
     rcq.set_variant(args.variant)
     opts = {k: _typed(v) for k, v in _defines(args.raycast).items()}
-    res = run_compare(args.scene, args.output, res=args.res, quick=args.quick, defines=_defines(args.define),
-                      raycast_options=opts, progress=lambda line: print(line, flush=True))
+    res = run_compare(_scene_file(args.scene), args.output, res=args.res, quick=args.quick,
+                      defines=_defines(args.define), raycast_options=opts,
+                      progress=lambda line: print(line, flush=True))
     print(format_table(res))
     verdict = res["agreement"]
     print(f"{'PASS' if verdict['passed'] else 'FAIL'}: raycast and volpath "
@@ -105,12 +121,7 @@ def cmd_study(args) -> int:
     import rcq
     from rcq.analysis.study import run_study
 
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    sys.path.insert(0, here)
-    from scenes import generate
-
     rcq.set_variant(args.variant)
-    generate.ensure()
     res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=lambda line: print(line, flush=True))
     bad = [c for c in res["claims"] if c["agree"] == "no"]
     print(f"{len(res['claims'])} claims, {len(bad)} not reproduced; {res['seconds']:.0f} s -> "
@@ -125,7 +136,7 @@ def cmd_precision(args) -> int:
     from rcq.analysis.precision_study import run_precision
 
     rcq.set_variant(args.variant)
-    res = run_precision(args.scene, args.output, quick=args.quick, f=args.samples_per_voxel,
+    res = run_precision(_scene_file(args.scene), args.output, quick=args.quick, f=args.samples_per_voxel,
                         progress=lambda line: print(line, flush=True))
     print(json.dumps(res["fig10"]["max_within_1_lsb_from_bits"]), "-> first buffer bits with max error <= 1 LSB")
     print(f"wrote {args.output}/precision.json and its figures")
@@ -152,11 +163,11 @@ def cmd_bits(args) -> int:
 
 
 def cmd_scenes(args) -> int:
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    sys.path.insert(0, here)
-    from scenes import generate
+    import rcq.scenes
 
-    generate.write_all(args.out or generate.DATA)
+    folder = rcq.scenes.materialise(args.output)
+    print(f"scenes in {folder}: {', '.join(n[:-4] for n in rcq.scenes.names())} "
+          f"(render one by name, e.g. rcq render demo -o out/demo.exr, or as {os.path.join(folder, 'demo.xml')})")
     return 0
 
 
@@ -165,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("render", help="render a scene to EXR and PNG")
-    r.add_argument("scene", help="Mitsuba XML scene")
+    r.add_argument("scene", help="Mitsuba XML scene, or a bundled scene's name (demo, iso, ...: rcq scenes)")
     r.add_argument("-o", "--output", required=True, help="output .exr (a .png is written beside it)")
     r.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE",
                    help="fill the scene's <default name=...>, as Mitsuba's -D does")
@@ -174,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_render)
 
     w = sub.add_parser("sweep", help="render a grid of settings: images, differences, times, contact sheet")
-    w.add_argument("scene", help="Mitsuba XML scene")
+    w.add_argument("scene", help="Mitsuba XML scene, or a bundled scene's name")
     w.add_argument("--param", action="append", metavar="NAME=V1,V2,...",
                    help="a raycast option or a scene <default> and its values; the first --param "
                         "is the one whose consecutive values are differenced")
@@ -195,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.set_defaults(func=cmd_study)
 
     c = sub.add_parser("compare", help="raycast against volpath: statistical agreement and speed against error")
-    c.add_argument("scene", help="a physical-mode scene (no TF), e.g. scenes/absorb.xml or scenes/scatter.xml")
+    c.add_argument("scene", help="a physical-mode scene (no TF), e.g. absorb or scatter (bundled) or an XML file")
     c.add_argument("-o", "--output", required=True, help="output folder")
     c.add_argument("--res", type=int, default=48, help="image size (default 48)")
     c.add_argument("--quick", action="store_true", help="fewer settings and samples")
@@ -206,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("precision", help="the report's section 3 experiments: figs. 10-13, sqrt encoding")
-    p.add_argument("scene", help="a fog scene with a <default name='fog'> (e.g. scenes/fog.xml)")
+    p.add_argument("scene", help="a fog scene with a <default name='fog'> (e.g. fog, bundled)")
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--quick", action="store_true", help="fewer bit counts")
     p.add_argument("--samples-per-voxel", type=float, default=1.0, help="f (default 1)")
@@ -218,8 +229,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--samples-per-voxel", type=float, required=True, help="f, samples per voxel (> 0)")
     b.set_defaults(func=cmd_bits)
 
-    s = sub.add_parser("scenes", help="write the scenes' volume data (scenes/data)")
-    s.add_argument("--out", default=None, help="output folder")
+    s = sub.add_parser("scenes", help="write the bundled scenes and their volume data (DIR/*.xml, DIR/data/*.vol)")
+    s.add_argument("-o", "--output", "--out", default=None, metavar="DIR",
+                   help="output folder (default: $RCQ_SCENES, else a per-user cache folder keyed by the "
+                        "scenes' and generator's content, e.g. ~/.cache/rcq/scenes-<hash>)")
     s.set_defaults(func=cmd_scenes)
     return ap
 

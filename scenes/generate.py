@@ -1,8 +1,10 @@
 """Generators of the scenes' volume data, reproducible from a seed.
 
-Run ``python scenes/generate.py`` (or ``rcq scenes``) to write every grid into
-``scenes/data/``; each scene XML names its file there. Every generator is a
-pure function of its arguments and returns a (Z, Y, X) float32 array.
+Installed as ``rcq.scenes.generate``. ``rcq scenes [-o DIR]`` (or
+:func:`rcq.scenes.materialise`) writes every grid into ``DIR/data/``, where
+each scene XML names its file; :func:`rcq.scenes.path` writes a scene's grids
+on first use. Every generator is a pure function of its arguments and
+returns a (Z, Y, X) float32 array.
 
 Grids:
 
@@ -26,14 +28,9 @@ Grids:
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
 
 import numpy as np
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-DATA = os.path.join(HERE, "data")
 
 
 def _centres(n: tuple[int, int, int]):
@@ -145,46 +142,3 @@ GRIDS = {
     "absorb": absorb,
     "mni": mni,
 }
-
-
-def write_all(out_dir: str = DATA, names=None, quiet=False) -> list[str]:
-    sys.path.insert(0, os.path.dirname(HERE))
-    from rcq.io.volfile import write_vol
-
-    os.makedirs(out_dir, exist_ok=True)
-    paths = []
-    for name in names or GRIDS:
-        path = os.path.join(out_dir, f"{name}.vol")
-        try:
-            grid = GRIDS[name]()
-        except (FileNotFoundError, ImportError) as exc:
-            print(f"skipped {name}: {exc}")
-            continue
-        write_vol(path, grid)
-        paths.append(path)
-        if not quiet:
-            print(f"wrote {path}")
-    return paths
-
-
-def ensure(names=None, out_dir: str = DATA) -> None:
-    """Write the grids that are missing."""
-    missing = [n for n in (names or GRIDS) if not os.path.isfile(os.path.join(out_dir, f"{n}.vol"))]
-    if missing:
-        write_all(out_dir, missing, quiet=True)
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", default=DATA, help="output folder (default: scenes/data)")
-    ap.add_argument("names", nargs="*", help=f"grids to write: {', '.join(GRIDS)} (default: all)")
-    args = ap.parse_args(argv)
-    unknown = [n for n in args.names if n not in GRIDS]
-    if unknown:
-        ap.error(f"unknown grid(s) {unknown}; choose from {', '.join(GRIDS)}")
-    write_all(args.out, args.names or None)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,5 +1,8 @@
 """Shared fixtures: the variant, the scenes' data, small scene builders.
 
+The scenes come from the installed package (:mod:`rcq.scenes`), so the suite
+tests an installed rcq, editable or not.
+
 All tests run on ``llvm_ad_rgb`` (CI has no GPU). ``cuda_*`` is checked by
 ``benchmarks/device_check.py`` when a GPU is lent.
 """
@@ -8,14 +11,11 @@ from __future__ import annotations
 
 import gc
 import os
-import sys
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-
-import rcq  # noqa: E402
+import rcq
+import rcq.scenes
 
 rcq.set_variant("llvm_ad_rgb")
 
@@ -23,15 +23,20 @@ import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 import numpy as np  # noqa: E402
 
-from scenes import generate  # noqa: E402
 
-SCENES = os.path.join(ROOT, "scenes")
+def pytest_report_header(config):
+    import importlib.metadata
+    import json
+
+    url = json.loads(importlib.metadata.distribution("rcq").read_text("direct_url.json") or "{}")
+    how = "editable install" if url.get("dir_info", {}).get("editable") else "installed, not editable"
+    return f"rcq {rcq.__version__} under test: {os.path.dirname(rcq.__file__)} ({how})"
 
 
 @pytest.fixture(scope="session", autouse=True)
 def scene_data():
-    generate.ensure()
-    return generate.DATA
+    """Every bundled scene and grid, in rcq.scenes.default_dir() (made once, kept between runs)."""
+    return rcq.scenes.materialise(quiet=True)
 
 
 @pytest.fixture(autouse=True)
@@ -55,7 +60,8 @@ def rng(request):
 
 
 def scene_path(name: str) -> str:
-    return os.path.join(SCENES, name)
+    """A bundled scene (``demo.xml``) or grid (``data/demo.vol``) through the package API, never the source tree."""
+    return rcq.scenes.path(name)
 
 
 def grid_scene(data, *, integrator=None, to_world=None, sensor=None, env=None, scale=1.0,

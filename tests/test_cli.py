@@ -8,7 +8,7 @@ import numpy as np
 
 from rcq import cli, io
 from rcq.io.scene import load_scene, render
-from tests.conftest import ROOT, scene_path
+from tests.conftest import scene_path
 
 
 def test_render_writes_exr_that_reads_back_equal(tmp_path, capsys):
@@ -33,25 +33,26 @@ def test_render_errors_are_one_line(tmp_path, capsys):
     assert not (tmp_path / "x.exr").exists()
 
 
-def _run_cli(env_path):
+def _run_cli(env_path, cwd):
+    """``python -m rcq.cli`` from ``cwd`` (not the checkout: the installed rcq is run)."""
     env = dict(os.environ, DRJIT_LIBLLVM_PATH=env_path)
     return subprocess.run(
         [sys.executable, "-m", "rcq.cli", "render", scene_path("absorb.xml"), "-o", "/tmp/never.exr"],
-        capture_output=True, text=True, env=env, cwd=ROOT, timeout=120,
+        capture_output=True, text=True, env=env, cwd=cwd, timeout=120,
     )
 
 
-def test_missing_libllvm_gives_advice_not_abort():
-    proc = _run_cli("/nonexistent/libLLVM.so.19")
+def test_missing_libllvm_gives_advice_not_abort(tmp_path):
+    proc = _run_cli("/nonexistent/libLLVM.so.19", tmp_path)
     assert proc.returncode == 2, proc.stderr
     assert "apt-get install libllvm19" in proc.stderr and "DRJIT_LIBLLVM_PATH" in proc.stderr
 
 
-def test_old_libllvm_is_refused_before_it_can_abort():
+def test_old_libllvm_is_refused_before_it_can_abort(tmp_path):
     old = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"
     if not os.path.exists(old):
         old = "/tmp/libLLVM-15.so.1"
         open(old, "wb").close()
-    proc = _run_cli(old)
+    proc = _run_cli(old, tmp_path)
     assert proc.returncode == 2, proc.stderr  # not -6 (SIGABRT)
     assert "libLLVM 15" in proc.stderr and "apt-get install libllvm19" in proc.stderr

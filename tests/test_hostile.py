@@ -14,7 +14,7 @@ import pytest
 from rcq import cli, io
 from rcq.errors import SceneError
 from rcq.io.volfile import HEADER, check_vol, write_vol
-from tests.conftest import ROOT, grid_scene, scene_path
+from tests.conftest import grid_scene, scene_path
 
 
 def _scene_with(tmp_path, data=None, raw=None):
@@ -121,10 +121,10 @@ def test_image_writes_are_atomic(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["img.exr"]  # and no temporary is left
 
 
-def _run_and_kill(argv, marker: str, count: int, timeout=120):
-    """Start ``rcq ARGV``, kill it once ``count`` lines containing ``marker`` appeared."""
+def _run_and_kill(argv, marker: str, count: int, cwd, timeout=120):
+    """Start ``rcq ARGV`` in ``cwd``, kill it once ``count`` lines containing ``marker`` appeared."""
     proc = subprocess.Popen([sys.executable, "-m", "rcq.cli", *argv], stdout=subprocess.PIPE, text=True,
-                            cwd=ROOT, env=dict(os.environ))
+                            cwd=cwd, env=dict(os.environ))
     seen, t0 = 0, time.time()
     for line in proc.stdout:
         if marker in line:
@@ -142,10 +142,10 @@ def test_killed_sweep_resumes(tmp_path):
     out = tmp_path / "sw"
     argv = ["sweep", scene_path("iso.xml"), "--param", "samples_per_voxel=1,2,4,8,16,32", "-D", "res=48",
             "-o", str(out)]
-    assert _run_and_kill(argv, "] samples_per_voxel", 2) == 2
+    assert _run_and_kill(argv, "] samples_per_voxel", 2, tmp_path) == 2
     done = {p.name for p in out.iterdir() if p.suffix == ".json"}
     assert 2 <= len(done) < 6
-    proc = subprocess.run([sys.executable, "-m", "rcq.cli", *argv], capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run([sys.executable, "-m", "rcq.cli", *argv], capture_output=True, text=True, cwd=tmp_path)
     assert proc.returncode == 0
     assert proc.stdout.count("done before, kept") >= 2
     assert (out / "results.json").is_file()
@@ -154,8 +154,8 @@ def test_killed_sweep_resumes(tmp_path):
 def test_killed_study_resumes(tmp_path):
     out = tmp_path / "st"
     argv = ["study", "-o", str(out), "--quick"]
-    assert _run_and_kill(argv, "/8]", 3, timeout=170) == 3
-    proc = subprocess.run([sys.executable, "-m", "rcq.cli", *argv], capture_output=True, text=True, cwd=ROOT,
+    assert _run_and_kill(argv, "/8]", 3, tmp_path, timeout=170) == 3
+    proc = subprocess.run([sys.executable, "-m", "rcq.cli", *argv], capture_output=True, text=True, cwd=tmp_path,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.count("done before, kept") >= 3

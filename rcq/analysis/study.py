@@ -1,10 +1,11 @@
 """``rcq study``: the report's experiments as one reproducible, illustrated report.
 
-``rcq study -o DIR [--quick]`` runs every experiment on the scenes in
-``scenes/`` and writes ``DIR/results.json`` (every number) and
-``DIR/index.html`` (self-contained; its images lie beside it). The HTML and
-every figure are drawn from the same ``results`` dictionary that is written
-to JSON, so the page shows exactly the stored numbers.
+``rcq study -o DIR [--quick]`` runs every experiment on the bundled scenes
+(:mod:`rcq.scenes`, their data generated on first use) and writes
+``DIR/results.json`` (every number) and ``DIR/index.html`` (self-contained;
+its images lie beside it). The HTML and every figure are drawn from the same
+``results`` dictionary that is written to JSON, so the page shows exactly the
+stored numbers.
 
 Sections (the report's figures in brackets): sampling rate for both orders
 (4-5), the thin window on tilted layers (3, 6-7), view dependency (8-9),
@@ -23,15 +24,14 @@ import time
 
 import numpy as np
 
+from rcq import scenes
+from rcq.errors import SceneError
 from rcq.io import images as io
 from rcq.io.scene import load_scene, render
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-SCENES = os.path.join(os.path.dirname(os.path.dirname(HERE)), "scenes")
-
 
 def _scene(name: str) -> str:
-    return os.path.join(SCENES, name)
+    return scenes.path(name)
 
 
 def _img(name, **d):
@@ -202,7 +202,9 @@ class Study:
                    f"band error trilinear {e_tri:.4f}, Goss {e_goss:.4f}", "yes" if e_goss < 0.25 * e_tri else "no")
 
     def real_volume(self):
-        if not os.path.isfile(_scene("data/mni.vol")):
+        try:
+            _scene("mni.xml")
+        except SceneError:  # its grid is made from a file of nilearn's wheel
             self.section("real_volume", "A real scan: MNI152 T1 (unavailable)",
                          "nilearn is not installed: pip install --no-deps nilearn==0.14.1", [], {})
             return
