@@ -5,7 +5,20 @@ then registers the ``raycast`` integrator for the current Mitsuba variant and
 again after every later ``mi.set_variant``.
 """
 
-from rcq import backend as _backend
+import importlib.util as _util
+import os as _os
+
+if _util.find_spec("rcq.plugins") is None or _util.find_spec("rcq.scenes") is None:
+    # plugins/ and scenes/ become rcq.plugins and rcq.scenes only when installed
+    # (pyproject.toml maps them); importing this folder from a bare checkout
+    # would otherwise fail later, at the first set_variant, with a libLLVM hint.
+    raise ImportError(
+        f"rcq is not installed: {_os.path.dirname(__path__[0])} is a source checkout whose plugins/ and scenes/ "
+        "exist as rcq.plugins and rcq.scenes only once installed; run `pip install -e .` (to edit) "
+        "or `pip install .` in the checkout, or start Python outside the checkout to use an installed rcq"
+    )
+
+from rcq import backend as _backend  # noqa: E402
 
 _backend.configure_llvm()
 
@@ -30,4 +43,4 @@ def set_variant(variant: str | None = None) -> str:
     return _backend.set_variant(variant)
 
 
-del _mi
+del _mi, _os, _util
