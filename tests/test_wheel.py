@@ -1,0 +1,98 @@
+"""The wheel works: built from this checkout, installed into a fresh virtual
+environment, and used from a folder outside the checkout.
+
+Marked ``wheel``: part of the default run (about 1.5 minutes on 2 cores, most
+of it ``rcq study --quick``), left out with ``-m 'not wheel'``. It needs
+``python3 -m venv`` and pip's index or cache for the pinned dependencies.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.wheel
+
+# The tree to build: the one this test file belongs to (building is what is tested here).
+CHECKOUT = Path(__file__).resolve().parents[1]
+IGNORE = shutil.ignore_patterns(".git", ".venv*", "build", "dist", "out", "*.egg-info", "__pycache__",
+                                ".pytest_cache", ".ruff_cache", ".hypothesis", "data")
+NILEARN = "nilearn==0.14.1"  # the MNI152 scan ships in its wheel (run.sh installs it the same way)
+
+
+def _run(argv, cwd, env=None, timeout=600):
+    proc = subprocess.run([str(a) for a in argv], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, f"{argv} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    return proc
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory):
+    """(venv folder, its environment): a wheel of the checkout installed, non-editable, into a fresh venv."""
+    if not (CHECKOUT / "pyproject.toml").is_file():
+        pytest.skip("no source tree to build a wheel from")
+    try:
+        import ensurepip  # noqa: F401
+    except ImportError:
+        pytest.skip("python3 -m venv needs ensurepip (Debian: apt-get install python3-venv)")
+    tmp = tmp_path_factory.mktemp("wheel")
+    # A copy, so the build writes nothing into the checkout and a stale build/lib cannot leak into the wheel.
+    src = tmp / "src"
+    shutil.copytree(CHECKOUT, src, ignore=IGNORE)
+    _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", tmp / "dist", src], tmp)
+    (wheel,) = (tmp / "dist").glob("rcq-*.whl")
+    venv = tmp / "venv"
+    _run([sys.executable, "-m", "venv", venv], tmp)
+    py = venv / "bin" / "python"
+    _run([py, "-m", "pip", "install", "-q", "--disable-pip-version-check", wheel], tmp)
+    _run([py, "-m", "pip", "install", "-q", "--disable-pip-version-check", "--no-deps", NILEARN], tmp)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "RCQ_SCENES", "VIRTUAL_ENV")}
+    env["XDG_CACHE_HOME"] = str(tmp / "cache")  # the scenes' data made afresh, in a per-user cache
+    env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
+    return venv, env, src
+
+
+def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
+    venv, env, _ = installed
+    rcq = venv / "bin" / "rcq"
+    where = _run([venv / "bin" / "python", "-c", "import rcq.plugins, rcq.scenes; print(rcq.scenes.__file__)"],
+                 tmp_path, env).stdout.strip()
+    assert where.startswith(str(venv)), where  # the installed package, not a source tree
+
+    out = _run([rcq, "scenes"], tmp_path, env).stdout
+    cache = Path(env["XDG_CACHE_HOME"]) / "rcq"
+    (folder,) = cache.glob("scenes-*")
+    assert str(folder) in out
+    assert sorted(p.name for p in (folder / "data").glob("*.vol")) == [
+        f"{g}.vol" for g in sorted(("absorb", "demo", "fog", "iso", "layers", "mni", "selfocc"))]
+    assert (folder / "demo.xml").is_file()
+
+    _run([rcq, "render", "demo", "-o", "x.exr", "-D", "res=32", "--spp", "1"], tmp_path, env)
+    assert (tmp_path / "x.exr").stat().st_size > 0 and (tmp_path / "x.png").stat().st_size > 0
+
+    # -o DIR: the XMLs and their data side by side, rendered as a file path
+    _run([rcq, "scenes", "-o", "mine"], tmp_path, env)
+    assert (tmp_path / "mine" / "data" / "absorb.vol").is_file()
+    _run([rcq, "render", "mine/absorb.xml", "-o", "y.exr", "-D", "res=16", "--spp", "1"], tmp_path, env)
+    assert (tmp_path / "y.exr").is_file()
+
+    _run([rcq, "study", "--quick", "-o", "study"], tmp_path, env)
+    assert (tmp_path / "study" / "index.html").stat().st_size > 0
+    assert (tmp_path / "study" / "results.json").stat().st_size > 0
+    assert "(unavailable)" not in (tmp_path / "study" / "index.html").read_text()  # the MNI scan was made
+
+
+def test_a_bare_checkout_says_it_is_not_installed(installed):
+    """From a source tree (here the copy that was built), ``import rcq`` finds the tree's rcq/, which has
+    no rcq.plugins: the error says to install, not to install libLLVM."""
+    venv, env, src = installed
+    proc = subprocess.run([venv / "bin" / "python", "-c", "import rcq"], cwd=src, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert "rcq is not installed" in proc.stderr and "pip install" in proc.stderr, proc.stderr
+    assert "libLLVM" not in proc.stderr
