@@ -18,10 +18,8 @@ each ray (:func:`occupied_interval`, no samples) finds where its first
 non-empty block begins, where its last one ends, and its longest run of
 empty blocks in between; the march visits only the segments inside the
 first and last and jumps once over the gap. Rays that meet no non-empty
-block take no sample at all. (An earlier version tested the block of every
-sample and jumped from there: it handled any number of gaps, but the test
-cost more per sample than it saved on these volumes; see BENCHMARKS.md.)
-The block flags are rebuilt with the TF or the data; the data's per-block
+block take no sample at all; :func:`visit_range` turns those times into the
+range of segment indices the march visits. The block flags are rebuilt with the TF or the data; the data's per-block
 bounds, which do not depend on the TF, are computed once per grid.
 
 Pre-integrated segments read the table at both ends, and the table's
