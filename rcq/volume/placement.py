@@ -1,0 +1,440 @@
+r"""Where a ``gridvolume`` sits in the world, read from Mitsuba's own lookup.
+
+Mitsuba 3.9.1 keeps a gridvolume's placement private: ``mi.traverse``
+exposes its data (``sigma_t.data``, differentiable) but not its ``to_world``,
+and the Python :class:`mitsuba.Volume` offers ``eval_1``, ``bbox()`` (the
+world-axis-aligned box of the grid) and ``resolution()``, no transform.
+:func:`grid_to_local` recovers the world-to-unit-cube map ``to_local`` from
+those three.
+
+Method
+------
+With trilinear filtering the lookup is linear in the data,
+:math:`\sigma(p) = \sum_k w_k(p)\, d_k`, with weights that depend only on
+where :math:`p` falls in the grid. Its forward derivative along a tangent
+:math:`t` on the data is therefore :math:`\sum_k w_k(p)\, t_k`: the grid's own
+interpolant of :math:`t`, whatever the data values, which are not changed.
+With :math:`t_k` the index of voxel :math:`k` along axis :math:`a` (a *ramp*),
+that interpolant is the continuous voxel coordinate
+
+.. math::
+
+    R_a(p) = N_a\, u_a(p) - \tfrac12, \qquad u = \mathrm{to\_local}(p),
+
+exactly (up to float32 rounding) wherever :math:`0 < R_a < N_a - 1`, and
+clamped (or wrapped, for ``wrap_mode`` repeat or mirror) outside. The
+weights along the other two axes sum to one, so :math:`R_a` depends on
+:math:`u_a` alone. Inside that slab :math:`R_a` is affine in :math:`p`: its
+slope is :math:`N_a` times row :math:`a` of ``to_local``. Each axis is found
+on its own, with one ramp tangent (4 bytes per voxel, built in Dr.Jit) and
+one batched lookup per step:
+
+1. probe the bounding box's centre (the image of :math:`u = (\tfrac12,
+   \tfrac12, \tfrac12)` under any affine map: the box of a parallelepiped is
+   symmetric about its centre) with offsets along each world axis at ten
+   scales (1/4 to 1e-6 of the box), plus 125 points spread over the box.
+   The first fit takes, along each world axis, the offsets from the
+   smallest up to the largest scale that stays inside the slab, and must be
+   affine to float32 rounding; the smaller offsets expose a fold at the
+   slab's faces (``wrap_mode`` repeat or mirror). If no cluster qualifies
+   (the centre outside the slab, or a slab too thin for float32 offsets),
+   the spread points inside the slab are fitted instead (with clamping all
+   of them lie on the affine piece).
+2. widen: place points inside the slab by the last fit, over a region up
+   to 16 times wider than the points that fitted it (less where the fit's
+   residual would make the extrapolation err by more than half the margin
+   kept from the slab's faces: at least 0.05 voxel, 2% of the slab, four
+   noise levels), probe and refit, until they cover the box and the slab.
+   The last step has 512 points spread over both and is fitted by least
+   squares in float64; every step is accepted only if no probe came back
+   outside the slab and none is off the fit by more than its float32
+   rounding bound (:func:`_rounding_bound`), which a non-trilinear lookup
+   fails by far. Most grids go there in one step; a thin tilted slab in two
+   or three.
+
+The probe points are float32, as Mitsuba sees them, and the fit uses those
+float32 values. What limits the result is Mitsuba's own float32 arithmetic
+(:math:`u = L p + b` in float32 errs by about :math:`2^{-24} \sum_i |L_{ai}
+p_i|`), averaged over 512 points: measured, a few 1e-8 of the grid's extent
+near the origin, and 5e-8 to 2.4e-6 for a grid of size 2 to 6 about 1000
+from the origin, where one lookup is uncertain by about 5e-5. Where that
+rounding reaches 1/16 of the slab's width (a grid with few voxels, very
+thin, far from the origin), a SceneError says so.
+
+Axes of one voxel
+-----------------
+An axis with :math:`N_a = 1` has a constant ramp: the lookup does not depend
+on :math:`u_a` at all, and only the grid's extent along it is left to know.
+It is completed from the bounding box: the missing column of ``to_world`` is
+taken orthogonal to the known ones (the missing row of ``to_local`` along
+their cross product, orientation-preserving) with the length that
+reproduces the box; with one known axis, that axis must lie along a world
+axis and the other two are taken along the remaining world axes (in order);
+with none, the grid is the box. The completed transform must reproduce
+``bbox()`` to float32 accuracy, else :class:`~rcq.errors.SceneError`. Where
+several placements give the same box (a one-voxel axis mirrored, a
+1 x 1 x 1 grid rotated) the one returned is the box-filling one; with
+``wrap_mode`` clamp it looks up the same values everywhere in the box as
+the true one, and the box is where Mitsuba's ``heterogeneous`` medium lies.
+
+Where it fails
+--------------
+* ``filter_type`` ``nearest``: the ramp comes back as whole voxel indices
+  (the weights are one voxel's); refused with a SceneError.
+* a ``to_world`` whose stored inverse is not its inverse (Mitsuba's
+  ``rotate()`` does not normalise its axis, and stores the transpose as the
+  inverse): the lookups use the stored inverse, and that is what is
+  returned, but ``bbox()`` follows ``to_world``; with a one-voxel axis the
+  two cannot be reconciled and a SceneError says so.
+* a variant without automatic differentiation (``scalar_*``): SceneError.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from rcq.errors import SceneError
+
+_EPS = 2.0**-24  # float32 unit roundoff
+_SCALES = tuple(0.25 * 4.0**-k for k in range(10))  # offsets around the box centre, in half box widths
+_N_SPREAD = 125  # stage 1: points over the box
+_N_STEP = 64  # stage 2: points per widening step
+_N_FIT = 512  # stage 2: points of the last step, which give the result
+_MARGIN = 0.05  # voxels kept clear of the slab's faces in stage 2 (at least; 2% of the slab and 4 noise levels)
+_FACE = 1e-3  # voxels: stage-1 probes this close to the slab's faces do not count as inside
+
+
+def grid_to_local(params, key: str = "sigma_t.data") -> np.ndarray:
+    """The gridvolume's world-to-unit-cube transform, from its own lookups.
+
+    Args:
+        params: ``mi.traverse(...)`` of the medium (or of the scene) that
+            holds the gridvolume.
+        key: the gridvolume's data parameter in ``params`` (``"sigma_t.data"``
+            for a medium, ``"<shape>.interior_medium.sigma_t.data"`` for a
+            scene).
+
+    Returns:
+        4x4 float64 ``to_local``: :math:`u = L\\,(p, 1)^T` maps world points to
+        the unit cube, voxel centres at :math:`(i + 1/2)/N`, x along the data
+        tensor's last spatial axis.
+
+    The data's values and gradient state are left as they were (data
+    untouched; gradient tracking disabled again, or an enabled gradient
+    restored). Raises :class:`~rcq.errors.SceneError` where the placement
+    cannot be read (see the module's notes).
+    """
+    if not dr.is_diff_v(mi.Float):
+        raise SceneError(
+            f"raycast: reading a gridvolume's placement needs a differentiable variant ('llvm_ad_*' or "
+            f"'cuda_ad_*'); the current variant is '{mi.variant()}'"
+        )
+    if key not in params:
+        raise SceneError(f"raycast: the scene parameters have no '{key}' (is 'sigma_t' a 'gridvolume'?)")
+    vol = params.properties[key][2]
+    if not isinstance(vol, mi.Volume) or vol.class_name() != "GridVolume":
+        raise SceneError(f"raycast: '{key}' does not belong to a 'gridvolume'")
+    res = [int(n) for n in vol.resolution()]  # X, Y, Z
+    box = vol.bbox()
+    lo = np.array(box.min, dtype=np.float64)
+    hi = np.array(box.max, dtype=np.float64)
+    centre, half = (lo + hi) / 2, (hi - lo) / 2
+    if not (np.all(np.isfinite(half)) and np.all(half > 0)):
+        raise SceneError(f"raycast: the gridvolume's bounding box {lo.tolist()} .. {hi.tolist()} is flat or not "
+                         "finite: its 'to_world' is singular")
+    rows = {}
+    # resume_grad: mi.render runs integrators with gradients suspended, and rcq reads its grid there;
+    # isolate_grad: the probe's traversals touch nothing the caller has queued
+    with dr.resume_grad(), dr.isolate_grad(), _ramp_probe(params, key, vol) as probe:
+        for a in range(3):
+            if res[a] > 1:
+                rows[a] = _fit_axis(probe, a, res[a], centre, half)
+    return _complete(rows, res, centre, half, lo, hi)
+
+
+# -- probing -------------------------------------------------------------
+
+
+class _Probe:
+    """R_a at world points: the lookup's derivative along a ramp tangent on the data."""
+
+    def __init__(self, tensor, vol):
+        self.tensor, self.vol = tensor, vol
+        self.shape = tuple(int(s) for s in tensor.shape)  # (Z, Y, X, C)
+        self.gain = 1.0
+        self._axis, self._ramp = None, None
+        if self.shape[3] > 1:  # eval_1 returns the luminance or mean of the channels: divide by its gain
+            one = np.array([[0.0, 0.0, 0.0]])
+            self.gain = float(self._forward(one, dr.full(mi.TensorXf, 1.0, self.shape))[1][0])
+
+    def _ramp_for(self, axis: int):
+        if axis != self._axis:
+            self._ramp = None  # one ramp at a time (4 bytes per voxel): the old one, and the
+            dr.clear_grad(self.tensor)  # data's gradient that still holds it, go first
+            z, y, x, c = self.shape
+            stride = (c, c * x, c * x * y)[axis]
+            i = dr.arange(mi.UInt32, z * y * x * c)
+            self._ramp = mi.TensorXf(mi.Float((i // stride) % self.shape[2 - axis]), self.shape)
+            dr.eval(self._ramp)
+            self._axis = axis
+        return self._ramp
+
+    def _forward(self, points, tangent):
+        p32 = np.asarray(points, dtype=np.float32)
+        it = dr.zeros(mi.Interaction3f, len(p32))
+        it.p = mi.Point3f(p32[:, 0], p32[:, 1], p32[:, 2])
+        v = self.vol.eval_1(it)
+        dr.set_grad(self.tensor, tangent)
+        # Keep the edges: with several channels the texture's storage is an AD node computed from the
+        # tensor (repacked to 4 channels), and clearing its edge would cut the next probe off the tensor.
+        g = dr.forward_to(v, flags=dr.ADFlag.ClearInterior)
+        return p32.astype(np.float64), np.array(g, dtype=np.float64) / self.gain
+
+    def __call__(self, axis: int, points: np.ndarray):
+        """(float32 points as float64, R_axis at them)."""
+        return self._forward(points, self._ramp_for(axis))
+
+
+@contextmanager
+def _ramp_probe(params, key, vol):
+    """Gradients on the data for the time of the probe, the user's state restored after."""
+    tensor = params[key]
+    was_enabled = dr.grad_enabled(tensor)
+    saved = dr.grad(tensor) if was_enabled else None
+    if not was_enabled:
+        dr.enable_grad(tensor)
+        params.update()
+    try:
+        yield _Probe(tensor, vol)
+    finally:
+        tensor = params[key]  # read again: an update only notifies the objects of values read since the last
+        if was_enabled:
+            dr.set_grad(tensor, saved)
+        else:
+            dr.disable_grad(tensor)
+            params.update()
+
+
+# -- fitting -------------------------------------------------------------
+
+
+def _r3(n: int) -> np.ndarray:
+    """n points of Roberts' R3 low-discrepancy sequence in [0, 1)^3 (irrational
+    steps: no point falls on a voxel-centre plane by construction)."""
+    phi = 1.0
+    for _ in range(30):
+        phi = (1 + phi) ** 0.25
+    alpha = phi ** -np.arange(1.0, 4.0)
+    return (0.5 + np.arange(1, n + 1)[:, None] * alpha) % 1.0
+
+
+def _fit(p, R, centre):
+    """Least squares R = g . (p - centre) + c; returns (g, c0 with R = g . p + c0, max residual)."""
+    X = np.c_[p - centre, np.ones(len(p))]
+    sol, *_ = np.linalg.lstsq(X, R, rcond=None)
+    resid = float(np.abs(X @ sol - R).max())
+    g = sol[:3]
+    return g, float(sol[3] - g @ centre), resid
+
+
+def _affine(p, R, centre, n) -> bool:
+    """Whether R is affine in p to float32 rounding (a fold at a slab's face is not)."""
+    g, c0, resid = _fit(p, R, centre)
+    return resid <= float(_rounding_bound(p, g, c0, n).max())
+
+
+def _rounding_bound(p, g, c0, n):
+    """Per point, a bound on the float32 error of R = n (l . p + b) - 1/2 as Mitsuba computes it,
+    twice the worst case: the product l . p + b (three fused multiply-adds, each rounding a partial
+    sum of at most sum_i |l_i p_i| + |b|: 1.5 eps of it), the scaling by n and the interpolation of
+    the ramp (a few roundings of values up to n). Measured (150 random placements, 512 points per
+    axis, against the stored float32 map): at most 0.22 of this bound."""
+    l, b = g / n, (c0 + 0.5) / n
+    return 4 * _EPS * (n * (np.abs(p) @ np.abs(l) + abs(b)) + 4 * n + 1)
+
+
+def _spans(p, centre) -> bool:
+    """Whether the points (as float32 rounded them) span all three directions around the centre."""
+    sv = np.linalg.svd(p - centre, compute_uv=False)
+    return bool(sv[0] > 0 and sv[-1] > 1e-3 * sv[0])
+
+
+def _first_fit(p, R, inside, centre, half, n):
+    """The centre's cluster fit: (g, c0, residual, radius, centre), or None.
+
+    Along each world axis, the offsets from the smallest scale up to the largest one inside the
+    slab (with wrap_mode repeat or mirror, offsets that leave the slab on both sides can come back
+    folded onto a line through the centre, which the smaller offsets then contradict); offsets
+    float32 cannot resolve from the centre are left out. Not affine: one scale less, and again.
+    """
+    k_all = len(_SCALES)
+    scales = np.array(_SCALES)
+    ok = inside[1:1 + 6 * k_all].reshape(k_all, 3, 2).all(axis=2)  # [scale, world axis]
+    resolvable = scales[:, None] * half[None, :] >= 4 * np.spacing(np.abs(centre).astype(np.float32))
+    top = []
+    for i in range(3):
+        levels = [k for k in range(k_all) if resolvable[k, i]]
+        if not levels or not ok[levels[-1], i]:
+            return None
+        t = levels[-1]
+        while t - 1 in levels and ok[t - 1, i]:
+            t -= 1
+        top.append((t, levels[-1]))
+    while True:
+        idx = [0]
+        for i, (t, last) in enumerate(top):
+            for k in range(t, last + 1):
+                idx += [1 + 6 * k + 2 * i, 2 + 6 * k + 2 * i]
+        if _spans(p[idx], centre) and _affine(p[idx], R[idx], centre, n):
+            radius = min(_SCALES[t] * float(half[i]) for i, (t, _) in enumerate(top))  # the worst-known direction
+            return _fit(p[idx], R[idx], centre) + (radius, centre)
+        if all(t == last for t, last in top):
+            return None
+        top = [(min(t + 1, last), last) for t, last in top]
+
+
+def _fit_axis(probe, a: int, n: int, centre, half):
+    """(row of to_local's linear part, its offset) for grid axis a (0 = x) with n > 1 voxels."""
+    name = "xyz"[a]
+    # Stage 1: the box centre with offsets along the world axes at ten scales, and points over the box.
+    cluster = [centre]
+    for s in _SCALES:
+        for i in range(3):
+            for sign in (1, -1):
+                q = centre.copy()
+                q[i] += sign * s * half[i]
+                cluster.append(q)
+    spread = centre + half * (2 * _r3(_N_SPREAD) - 1)
+    p, R = probe(a, np.vstack([np.array(cluster), spread]))
+    if np.all(R == np.round(R)):
+        raise SceneError(
+            f"raycast: the gridvolume's lookups along {name} come back as whole voxels, as with "
+            "filter_type='nearest'; rcq reads the grid's placement through trilinear lookups only. "
+            "Use filter_type='trilinear' (the default)."
+        )
+    # Clamped lookups interpolate N-1 with N-1 and come back a rounding below it: a margin.
+    inside = (R > _FACE) & (R < n - 1 - _FACE)
+    first = _first_fit(p, R, inside, centre, half, n)
+    if first is None and inside.sum() >= 8 and _spans(p[inside], centre) and _affine(
+            p[inside], R[inside], centre, n):
+        # the centre is not inside the slab (see the module's notes), or the slab is too thin for
+        # float32 offsets: with clamping, every probe inside lies on the affine piece. Grown from
+        # their centroid, from their extent along their thinnest direction.
+        q = p[inside]
+        o = q.mean(axis=0)
+        radius = float(np.linalg.svd(q - o, compute_uv=False)[-1]) / np.sqrt(len(q))
+        first = _fit(q, R[inside], centre) + (radius, o)
+    if first is None:
+        raise SceneError(
+            f"raycast: could not find the gridvolume's {name} axis inside its bounding box "
+            f"({int(inside.sum())} of {len(R)} probes inside, none affine); is 'sigma_t' a trilinear gridvolume "
+            "with an invertible 'to_world'?"
+        )
+    g, c0, resid, rho, o = first
+    # Probes are placed this far inside the slab's faces; extrapolating a fit to points of radius rho
+    # out to radius f rho errs by about f times its residual, so f is kept below margin / (2 resid).
+    noise = max(resid, float(_rounding_bound(o[None], g, c0, n)[0]))
+    margin = max(_MARGIN, 0.02 * (n - 1), 4 * noise)
+    if margin > (n - 1) / 4:
+        raise SceneError(
+            f"raycast: float32 positions around the gridvolume ({centre.tolist()}) are too coarse to resolve its "
+            f"{n} voxels along {name} (lookups off by up to {noise:.3g} voxels); move the scene nearer the origin"
+        )
+    # Stage 2: points spread ever wider inside the slab (up to 16 times per step), placed by the last
+    # fit, until they cover the bounding box and the slab; the last step has 512.
+    hmax = float(half.max())
+    while True:
+        rho *= float(np.clip(margin / (2 * max(resid, 1e-30)), 2, 16))
+        final = rho >= hmax and np.linalg.norm(g) * rho >= n
+        k = _N_FIT if final else _N_STEP
+        seq = _r3(k + 7)[7:]
+        base = (centre if final else o) + np.minimum(rho, half) * (2 * seq - 1)
+        if final:
+            lo_w, hi_w = margin, n - 1 - margin
+        else:  # not farther along g than the points reach across
+            rc, w = g @ o + c0, np.linalg.norm(g) * rho
+            lo_w, hi_w = max(margin, rc - w), min(n - 1 - margin, rc + w)
+        pred = base @ g + c0
+        out = (pred < lo_w) | (pred > hi_w)
+        target = lo_w + (hi_w - lo_w) * _r3(k)[:, 0]
+        pts = base + (np.where(out, target - pred, 0.0) / (g @ g))[:, None] * g
+        p, R = probe(a, pts)
+        if not np.all((R > _FACE) & (R < n - 1 - _FACE)):
+            raise SceneError(
+                f"raycast: the gridvolume's {name} axis is not affine in world space (probes placed inside the "
+                "grid came back outside); is its 'to_world' an affine transform?"
+            )
+        g, c0, resid = _fit(p, R, centre)
+        err = np.abs(p @ g + c0 - R)
+        bound = _rounding_bound(p, g, c0, n)
+        if np.any(err > bound):
+            i = int(np.argmax(err / bound))
+            raise SceneError(
+                f"raycast: the gridvolume's lookups along {name} are not an affine map of world space (off by "
+                f"{err[i]:.3g} voxels at {p[i].tolist()}, float32 allows {bound[i]:.3g}); rcq needs a trilinear "
+                "gridvolume with an affine 'to_world'"
+            )
+        if final:
+            return g / n, (c0 + 0.5) / n
+
+
+# -- axes of one voxel -----------------------------------------------------
+
+
+def _complete(rows: dict, res, centre, half, lo, hi) -> np.ndarray:
+    """to_local from the fitted rows, one-voxel axes completed from the bounding box, checked against it."""
+    L = np.eye(4)
+    for a, (row, b) in rows.items():
+        L[a, :3], L[a, 3] = row, b
+    missing = [a for a in range(3) if a not in rows]
+    if not missing:
+        return L
+    names = "".join("xyz"[a] for a in missing)
+    if len(missing) == 1:
+        m = missing[0]
+        # the missing row along the cross product of the known two, in cyclic order (det > 0)
+        nvec = np.cross(L[(m + 1) % 3, :3], L[(m + 2) % 3, :3])
+        nhat = nvec / np.linalg.norm(nvec)
+        L[m, :3] = nhat
+        E = np.linalg.inv(L[:3, :3])  # known columns do not depend on the missing row's length
+        rest = np.abs(np.delete(E, m, axis=1)).sum(axis=1)
+        i = int(np.argmax(np.abs(nhat)))
+        length = (2 * half[i] - rest[i]) / abs(nhat[i])
+        if not length > 0:
+            _not_determined(names, res, "the known axes already fill its bounding box")
+        L[m, :3] = nhat / length
+    elif len(missing) == 2:
+        a = next(iter(rows))
+        row = L[a, :3]
+        i = int(np.argmax(np.abs(row)))
+        if np.any(np.abs(np.delete(row, i)) > 1e-6 * abs(row[i])):
+            _not_determined(names, res, f"its {'xyz'[a]} axis is not along a world axis")
+        for m, j in zip(missing, [j for j in range(3) if j != i], strict=True):
+            L[m, :3] = np.eye(3)[j] / (2 * half[j])
+    else:
+        L[:3, :3] = np.diag(1 / (2 * half))
+    for m in missing:
+        L[m, 3] = 0.5 - L[m, :3] @ centre
+    # the completed grid must have Mitsuba's bounding box
+    corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
+    world = corners @ np.linalg.inv(L).T
+    tol = 1e-4 * float(np.max(hi - lo)) + 64 * _EPS * float(np.max(np.abs(np.r_[lo, hi])))
+    err = max(float(np.abs(world[:, :3].min(axis=0) - lo).max()), float(np.abs(world[:, :3].max(axis=0) - hi).max()))
+    if err > tol:
+        _not_determined(names, res, f"no box with the known axes reproduces its bounding box (off by {err:.3g})")
+    return L
+
+
+def _not_determined(names: str, res, why: str):
+    dims = "x".join(str(n) for n in res)
+    raise SceneError(
+        f"raycast: the {dims} gridvolume has one voxel along {', '.join(names)}, where its lookups do not "
+        f"depend on the position, and its extent there cannot be read from Mitsuba: {why}. Give the grid at "
+        "least 2 voxels along every axis (repeat the slice), or use a 'to_world' whose one-voxel axes are "
+        "orthogonal to the others (and, with a single voxel-rich axis, aligned with the world's axes); a "
+        "rotate() needs a unit-length axis"
+    )
