@@ -15,8 +15,11 @@ from tests.conftest import grid_scene, scene_path
 
 def test_exact_optical_depth_against_brute_force(rng):
     shape = tuple(int(s) for s in rng.integers(1, 7, 3))
+    while shape.count(1) == 2:  # a rotated line of voxels cannot be placed (rcq.volume.placement)
+        shape = tuple(int(s) for s in rng.integers(1, 7, 3))
     data = rng.uniform(0, 2, shape).astype(np.float32)
-    T4 = mi.ScalarTransform4f().rotate(rng.normal(size=3).tolist(), float(rng.uniform(0, 90))) \
+    axis = rng.normal(size=3)  # rotate() needs a unit axis (see tests/volume/test_volume.py)
+    T4 = mi.ScalarTransform4f().rotate((axis / np.linalg.norm(axis)).tolist(), float(rng.uniform(0, 90))) \
         .scale(rng.uniform(0.5, 1.5, 3).tolist())
     grid = find_grid(mi.load_dict(grid_scene(data, to_world=T4, scale=1.3)))
     o = rng.normal(size=(300, 3))

@@ -6,20 +6,13 @@ BSDF whose ``interior`` is a ``heterogeneous`` medium; its ``sigma_t`` is a
 inverse of its ``to_world``, then looks up a ``Texture3f`` with voxel
 centres at ``(i + 0.5)/N``, trilinear filtering and clamping at the border.
 This module recovers exactly that: the data tensor (Z, Y, X, C) from
-``mi.traverse``, the world-to-unit-cube transform from the medium's
-description, and checks the result against Mitsuba's own evaluation at
-random points before it is used.
-
-Mitsuba 3.9.1 exposes no accessor for a ``gridvolume``'s ``to_world``: it is
-parsed from ``str(medium)``, which prints 6 significant digits. Simple
-transforms (translations and scales with short decimals) come back exactly;
-others to a relative 5e-7, far below a voxel for any grid this machine can
-hold. The check below guards the parse.
+``mi.traverse``, the world-to-unit-cube transform from the gridvolume's own
+lookups (:func:`rcq.volume.placement.grid_to_local`), and checks the result
+against Mitsuba's own evaluation at random points before it is used.
 """
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -27,6 +20,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import SceneError
+from rcq.volume.placement import grid_to_local
 
 
 @dataclass
@@ -112,25 +106,6 @@ class Grid:
         return self._classified
 
 
-_MATRIX_RE = re.compile(
-    r"sigma_t\s*=\s*GridVolume\[\s*to_local\s*=\s*Transform\[\s*matrix=\[(.*?)\]\s*,\s*inverse_transpose",
-    re.S,
-)
-
-
-def _parse_to_local(desc: str) -> np.ndarray:
-    m = _MATRIX_RE.search(desc)
-    if not m:
-        raise SceneError(
-            "raycast: could not read the gridvolume's placement (to_world) from the medium; "
-            "is 'sigma_t' a gridvolume?"
-        )
-    nums = re.findall(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?", m.group(1))
-    if len(nums) != 16:
-        raise SceneError("raycast: the gridvolume's to_world matrix could not be parsed")
-    return np.array([float(x) for x in nums], dtype=np.float64).reshape(4, 4)
-
-
 def _check_memory(shape) -> None:
     """Refuse a grid whose copies (rcq's array, texture, a pre-classified grid)
     would not fit in the available memory, before making them."""
@@ -204,7 +179,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
         phase_g = float(np.array(params["phase_function.g"]).ravel()[0])
     grid = Grid(
         data=data,
-        to_local=_parse_to_local(str(med)),
+        to_local=grid_to_local(params, "sigma_t.data"),
         scale=scale,
         albedo=albedo,
         shape_id=shape.id(),

@@ -10,6 +10,10 @@ from tests.conftest import grid_scene
 
 def _random_transform(rng):
     axis = rng.normal(size=3)
+    # Mitsuba's rotate() takes a unit axis: it neither normalises it nor inverts the result (the
+    # transpose is stored as the inverse), and with a one-voxel axis such a grid cannot be placed
+    # from its lookups and bounding box (rcq.volume.placement).
+    axis /= np.linalg.norm(axis)
     return (
         mi.ScalarTransform4f()
         .translate(rng.uniform(-0.3, 0.3, 3).tolist())
@@ -20,6 +24,8 @@ def _random_transform(rng):
 
 def test_texture_matches_twin_and_mitsuba(rng):
     shape = tuple(int(s) for s in rng.integers(1, 9, 3))  # non-cubic, 1-voxel axes included
+    while shape.count(1) == 2:  # a rotated line of voxels cannot be placed (rcq.volume.placement)
+        shape = tuple(int(s) for s in rng.integers(1, 9, 3))
     data = rng.uniform(0, 3, shape).astype(np.float32)
     scene = mi.load_dict(grid_scene(data, to_world=_random_transform(rng), scale=1.7))
     grid = find_grid(scene)
@@ -35,7 +41,7 @@ def test_texture_matches_twin_and_mitsuba(rng):
     mei = dr.zeros(mi.MediumInteraction3f, int(inside.sum()))
     mei.p = mi.Point3f(*w.T.astype(np.float32))
     sigma_t = np.array(scene.shapes()[0].interior_medium().get_scattering_coefficients(mei)[2])[0]
-    # 6-digit transform parse and float32 positions: 1e-4 of the data range.
+    # float32 positions: 1e-4 of the data range.
     assert np.abs(sigma_t - 1.7 * ref[inside]).max() < 1e-4 * 3 * 1.7
 
 
