@@ -130,8 +130,8 @@ def test_vol_file_from_xml(tmp_path, rng, use_grid_bbox):
                 </transform>
             </volume>
         </medium>""")
-    # XML applies in reading order: scale first, translate last.
-    T = S().translate([0.25, -3, 7]).rotate([0, 0, 1], 25).scale([0.5, 2, 1.5])
+    # XML applies in reading order: scale first, translate last; the parser composes in double.
+    T = mi.ScalarTransform4d().translate([0.25, -3, 7]).rotate([0, 0, 1], 25).scale([0.5, 2, 1.5])
     L_true = _mitsuba_to_local(T)
     if use_grid_bbox:
         # grid.cpp: to_local = bbox_transform * to_local, bbox_transform maps the file's box to the unit cube.
