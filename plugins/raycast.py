@@ -10,7 +10,9 @@ the current variant.
 
 from __future__ import annotations
 
+import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from rcq.options import RaycastOptions, plugin_table
 from rcq.renderer import VolumeRenderer
@@ -50,6 +52,35 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         """Change options by their XML names, validated as XML is: ``set_options(samples_per_voxel=8)``."""
         self.renderer.set_options(**changes)
 
+    def traverse(self, callback) -> None:
+        """Expose the options that can change between frames (``traverse`` in
+        :data:`rcq.options.OPTIONS`) and a linear TF's control points; after
+        ``params.update()``, :meth:`parameters_changed` validates and applies them."""
+        # The same objects on every traversal (a SceneParameters taken earlier
+        # stays connected), holding the options in force.
+        kept, self._traversed = getattr(self, "_traversed", {}), {}
+        for name, value in self.options.traversable().items():
+            new = _to_mitsuba(value)
+            old = kept.get(name)
+            if old is not None and type(old) is type(new) and dr.width(old) == dr.width(new):
+                mi.set_property(old, new)
+                new = old
+            self._traversed[name] = new
+            callback.put(name, new, mi.ParamFlags.NonDifferentiable)
+
+    def parameters_changed(self, keys=None) -> None:
+        traversed = getattr(self, "_traversed", {})
+        keys = list(traversed) if not keys else [k for k in keys if k in traversed]
+        if keys:
+            current = self.options.traversable()
+            changed = {k: _from_mitsuba(traversed[k], current[k]) for k in keys}
+            try:
+                self.renderer.options = self.options.with_traversed(changed)
+            except Exception:
+                for k in keys:  # refused: the parameters show the options in force again
+                    mi.set_property(traversed[k], _to_mitsuba(current[k]))
+                raise
+
     def sample(self, scene, sampler, ray, medium=None, active=True):
         L, aovs = self.renderer.sample(scene, ray, active, sampler)
         return L, mi.Bool(active), aovs
@@ -59,6 +90,28 @@ class RaycastIntegrator(mi.SamplingIntegrator):
 
     def to_string(self):
         return f"RaycastIntegrator[{self.renderer.options}]"
+
+
+def _to_mitsuba(value):
+    """A traversed value as the Mitsuba type ``mi.traverse`` can assign in place."""
+    if isinstance(value, bool):
+        return mi.Bool(value)
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 2 or (arr.ndim == 1 and arr.shape == (3,) and isinstance(value, tuple)):
+        return mi.Color3f(*np.atleast_2d(arr).T.astype(np.float32))
+    return mi.Float(np.atleast_1d(arr).astype(np.float32))
+
+
+def _from_mitsuba(param, like):
+    """Back to the Python form of ``like`` (the value before the change)."""
+    if isinstance(like, bool):
+        return bool(param[0])
+    arr = np.array(param, dtype=np.float64)
+    if isinstance(like, tuple):
+        return tuple(arr.ravel()[:3])
+    if isinstance(like, np.ndarray):
+        return arr.T if like.ndim == 2 else arr
+    return float(arr.ravel()[0])
 
 
 RaycastIntegrator.__doc__ = _DOC + plugin_table()

@@ -44,8 +44,9 @@ class Option:
     """One option: ``type`` is a Mitsuba property type (``string``, ``float``,
     ``integer``, ``boolean``, ``rgb``); ``default`` None means none (required
     where used); ``lo``/``hi`` bound numbers (``zero``, if set, names what 0 means
-    outside that range: ``"float"``, ``"auto"``);
-    ``affects`` names the caches whose content depends on the value."""
+    outside that range: ``"float"``, ``"auto"``); ``affects`` names the caches
+    whose content depends on the value; ``traverse``: exposed by ``mi.traverse``
+    (it can change between frames without a new scene or a new kernel)."""
 
     name: str
     type: str
@@ -56,6 +57,7 @@ class Option:
     hi: float | None = None
     zero: str = ""
     affects: frozenset = frozenset()
+    traverse: bool = False
 
 
 OPTIONS: tuple[Option, ...] = (
@@ -70,9 +72,10 @@ OPTIONS: tuple[Option, ...] = (
            choices=INTERPOLATIONS, affects=frozenset({"classified", "skip"})),
     Option("samples_per_voxel", "float", 2.0,
            "f: uniform samples per voxel length h (the smallest voxel edge in world units)",
-           lo=0.5, hi=64.0, affects=frozenset({"table"})),
+           lo=0.5, hi=64.0, affects=frozenset({"table"}), traverse=True),
     Option("termination", "float", 1e-3,
-           "early ray termination below this remaining transmittance, in [0, 1); 0 = off", lo=0.0, hi=1.0),
+           "early ray termination below this remaining transmittance, in [0, 1); 0 = off", lo=0.0, hi=1.0,
+           traverse=True),
     Option("tf", "string", "none",
            "transfer function: `none` (physical mode: opacity 1 - exp(-sigma_t scale dt), no emission), "
            "`linear` (`tf_points`), `window` (`tf_lo`, `tf_hi`), `levoy` (`tf_iso`, `tf_radius`), or a `.json` "
@@ -80,30 +83,30 @@ OPTIONS: tuple[Option, ...] = (
     Option("tf_points", "string", None,
            "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing, colour and "
            "opacity per voxel length in [0, 1]", affects=_TF),
-    Option("tf_lo", "float", None, "lower end of a `window` TF's window", affects=_TF),
-    Option("tf_hi", "float", None, "upper end of a `window` TF's window", affects=_TF),
+    Option("tf_lo", "float", None, "lower end of a `window` TF's window", affects=_TF, traverse=True),
+    Option("tf_hi", "float", None, "upper end of a `window` TF's window", affects=_TF, traverse=True),
     Option("tf_color", "rgb", (1.0, 1.0, 1.0), "colour inside a `window` TF's window, or of a `levoy` TF",
-           affects=_TF),
+           affects=_TF, traverse=True),
     Option("tf_alpha", "float", 1.0, "opacity per voxel length inside the window (`window`) or on the "
-           "iso-surface (`levoy`)", lo=0.0, hi=1.0, affects=_TF),
+           "iso-surface (`levoy`)", lo=0.0, hi=1.0, affects=_TF, traverse=True),
     Option("tf_outside_color", "rgb", (0.0, 0.0, 0.0), "colour outside a `window` TF's window (opacity 0 there)",
-           affects=_TF),
+           affects=_TF, traverse=True),
     Option("tf_iso", "float", None, "iso-value of a `levoy` TF (2D: value and gradient magnitude, Levoy 1988)",
-           affects=_TF),
+           affects=_TF, traverse=True),
     Option("tf_radius", "float", 1.0, "`levoy`: opacity falls to 0 this many voxels from the iso-surface",
-           affects=_TF),
+           affects=_TF, traverse=True),
     Option("shading", "string", "none",
            "`none` (no gradient or lighting work in the kernel) or `phong`: two-sided Blinn-Phong with normals "
            "from central differences of the data, lit by the scene's `directional` and `point` emitters",
            choices=SHADINGS, affects=frozenset({"classified", "skip"})),
     Option("ambient", "float", 0.2, "Blinn-Phong ambient coefficient", lo=0.0, hi=10.0,
-           affects=frozenset({"classified", "skip"})),
+           affects=frozenset({"classified", "skip"}), traverse=True),
     Option("diffuse", "float", 0.7, "Blinn-Phong diffuse coefficient", lo=0.0, hi=10.0,
-           affects=frozenset({"classified", "skip"})),
+           affects=frozenset({"classified", "skip"}), traverse=True),
     Option("specular", "float", 0.3, "Blinn-Phong specular coefficient", lo=0.0, hi=10.0,
-           affects=frozenset({"classified", "skip"})),
+           affects=frozenset({"classified", "skip"}), traverse=True),
     Option("shininess", "float", 32.0, "Blinn-Phong exponent", lo=1.0, hi=1e4,
-           affects=frozenset({"classified", "skip"})),
+           affects=frozenset({"classified", "skip"}), traverse=True),
     Option("compositing", "string", "front_to_back",
            "`front_to_back` (C and A; early termination) or `back_to_front` (C only, starting from the "
            "background)", choices=COMPOSITINGS),
@@ -131,10 +134,10 @@ OPTIONS: tuple[Option, ...] = (
            choices=DATA_FORMATS, affects=frozenset({"classified", "table", "skip"})),
     Option("jitter", "boolean", False,
            "shift each pixel sample's samples by a random fraction of the step (from the sampler): banding "
-           "becomes noise"),
+           "becomes noise", traverse=True),
     Option("shadow_samples_per_voxel", "float", 2.0,
            "rate of the shadow march of single scattering (physical mode, albedo > 0, directional or point "
-           "lights), capped at `samples_per_voxel`", lo=0.5, hi=64.0),
+           "lights), capped at `samples_per_voxel`", lo=0.5, hi=64.0, traverse=True),
     Option("opacity_correction", "boolean", True,
            "false: every sample gets the opacity of a whole voxel length whatever the step (the error the "
            "report's section 3.3 corrects; for demonstrations)"),
@@ -148,6 +151,9 @@ _TF_PARAMS = {
     "levoy": ("tf_iso", "tf_radius", "tf_color", "tf_alpha"),
 }
 _TF_NAMES = tuple(o.name for o in OPTIONS if o.name.startswith("tf_"))
+#: the TF objects' fields that the tf_* options fill
+_TF_FIELD = {"tf_lo": "lo", "tf_hi": "hi", "tf_color": "color", "tf_alpha": "alpha",
+             "tf_outside_color": "outside_color", "tf_iso": "iso", "tf_radius": "radius"}
 
 
 def _fail(name: str, what: str, value) -> OptionError:
@@ -286,6 +292,52 @@ class RaycastOptions:
         if cache is None or cache in _TF:
             out["tf"] = None if self.tf is None else self.tf.to_json()  # the TF as built, file contents included
         return json.dumps(out, sort_keys=True, default=list)
+
+    # -- mi.traverse ----------------------------------------------------------
+    def traversable(self) -> dict:
+        """The values ``mi.traverse`` exposes: the options declared ``traverse``
+        that this configuration uses, and a linear TF's control points as
+        ``tf_points_value``, ``tf_points_color`` (K x 3) and ``tf_points_alpha``."""
+        out = {o.name: self._values[o.name] for o in OPTIONS if o.traverse and not o.name.startswith("tf_")}
+        tf = self.tf
+        if tf is not None and tf.kind == "linear":
+            out["tf_points_value"] = tf.points[:, 0].copy()
+            out["tf_points_color"] = tf.points[:, 1:4].copy()
+            out["tf_points_alpha"] = tf.points[:, 4].copy()
+        elif tf is not None:
+            for name in _TF_PARAMS[tf.kind]:
+                if BY_NAME[name].traverse:
+                    out[name] = getattr(tf, _TF_FIELD[name])
+        return out
+
+    def with_traversed(self, values: dict) -> "RaycastOptions":
+        """A copy with traversed ``values`` (names as :meth:`traversable` gives
+        them) set, validated as XML is; the TF keeps its kind and is rebuilt."""
+        plain = {k: v for k, v in values.items() if not k.startswith("tf_")}
+        tf_values = {k: v for k, v in values.items() if k.startswith("tf_")}
+        unknown = sorted(set(values) - set(self.traversable()))
+        if unknown:
+            raise OptionError(f"raycast: {', '.join(map(repr, unknown))} cannot be traversed here; "
+                              f"these can: {', '.join(sorted(self.traversable()))}")
+        if tf_values:
+            tf = self.tf
+            if tf.kind == "linear":
+                pts = tf.points.copy()
+                for key, cols in (("tf_points_value", 0), ("tf_points_color", slice(1, 4)),
+                                  ("tf_points_alpha", 4)):
+                    if key in tf_values:
+                        new = np.asarray(tf_values[key], dtype=np.float64)
+                        if new.shape != pts[:, cols].shape:
+                            raise OptionError(f"raycast: '{key}' must keep the shape {pts[:, cols].shape} "
+                                              f"(got {new.shape}); give a new 'tf_points' to change it")
+                        pts[:, cols] = new
+                plain["tf"] = transfer.LinearTF(pts)
+            else:
+                fields = {f: getattr(tf, f) for f in set(_TF_FIELD.values()) if hasattr(tf, f)}
+                for name, value in tf_values.items():
+                    fields[_TF_FIELD[name]] = coerce(BY_NAME[name], value)
+                plain["tf"] = type(tf)(**fields)
+        return self.with_(**plain)
 
     # -- derived ------------------------------------------------------------
     @property

@@ -25,7 +25,7 @@ from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier
-from rcq.volume.grid import Grid, find_grid
+from rcq.volume.grid import Grid, find_grid, volume_shapes
 from rcq.volume.preintegrate import make_table
 
 
@@ -111,9 +111,9 @@ class VolumeRenderer:
 
     def grid(self, scene) -> Grid:
         """The scene's grid, rebuilt when the scene or its data changed."""
-        params = mi.traverse(scene)
-        data_keys = [k for k in params.keys() if k.endswith("sigma_t.data")]
-        key = (id(scene), tuple(params[k].array.index for k in data_keys))
+        key = (id(scene), tuple(mi.traverse(shape.interior_medium())["sigma_t.data"].array.index
+                                for shape in volume_shapes(scene)
+                                if "sigma_t.data" in mi.traverse(shape.interior_medium())))
         if self._grid is None or key != self._grid_key:
             self._grid = None
             for cache in self.caches.values():

@@ -110,7 +110,7 @@ def _check_memory(shape) -> None:
     if avail is not None and need > avail:
         z, y, x = shape[:3]
         raise SceneError(
-            f"raycast: a {x}x{y}x{z} grid needs about {need / 2**30:.1f} GiB more (rcq's copy, lookup and a "
+            f"a {x}x{y}x{z} grid needs about {need / 2**30:.1f} GiB more (rcq's copy, lookup and a "
             f"pre-classified grid) but {avail / 2**30:.1f} GiB are available; refusing before allocating"
         )
 
@@ -130,26 +130,26 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
     shapes = volume_shapes(scene)
     if not shapes:
         raise SceneError(
-            "raycast: the scene has no volume. Add a shape (e.g. a 'cube') with a 'null' BSDF "
+            "the scene has no volume. Add a shape (e.g. a 'cube') with a 'null' BSDF "
             "whose 'interior' is a 'heterogeneous' medium with a 'gridvolume' as 'sigma_t'."
         )
     if len(shapes) > 1:
         raise SceneError(
-            f"raycast: the scene has {len(shapes)} heterogeneous media; raycast renders exactly one"
+            f"the scene has {len(shapes)} heterogeneous media; the ray caster renders exactly one"
         )
     shape = shapes[0]
     med = shape.interior_medium()
     params = mi.traverse(med)
     if "sigma_t.data" not in params:
-        raise SceneError("raycast: the medium's 'sigma_t' must be a 'gridvolume'")
+        raise SceneError("the medium's 'sigma_t' must be a 'gridvolume'")
     tensor = params["sigma_t.data"]
     _check_memory(tensor.shape)
     data = np.array(tensor, dtype=np.float32)
     if data.ndim != 4:
-        raise SceneError(f"raycast: 'sigma_t' grid has unexpected shape {data.shape}")
+        raise SceneError(f"'sigma_t' grid has unexpected shape {data.shape}")
     if data.shape[3] != 1:
         raise SceneError(
-            f"raycast: the 'sigma_t' grid has {data.shape[3]} channels; raycast needs one "
+            f"the 'sigma_t' grid has {data.shape[3]} channels; the ray caster needs one "
             "(a scalar field). Select one channel when writing the .vol file."
         )
     data = data[..., 0]
@@ -157,7 +157,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0][::-1])
         raise SceneError(
-            f"raycast: the 'sigma_t' grid holds {int(bad.sum())} NaN/Inf values "
+            f"the 'sigma_t' grid holds {int(bad.sum())} NaN/Inf values "
             f"(first at voxel x,y,z={idx}); clean the data before rendering"
         )
     albedo = None
@@ -200,7 +200,7 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> No
     err = float(np.abs(ours - theirs).max())
     if err > tol:
         raise SceneError(
-            "raycast: the grid as reconstructed disagrees with Mitsuba's own gridvolume "
+            "the grid as reconstructed disagrees with Mitsuba's own gridvolume "
             f"(max difference {err:.3g}, allowed {tol:.3g}); please report this scene"
         )
 

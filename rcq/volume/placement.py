@@ -130,21 +130,21 @@ def grid_to_local(params, key: str = "sigma_t.data") -> np.ndarray:
     """
     if not dr.is_diff_v(mi.Float):
         raise SceneError(
-            f"raycast: reading a gridvolume's placement needs a differentiable variant ('llvm_ad_*' or "
+            f"reading a gridvolume's placement needs a differentiable variant ('llvm_ad_*' or "
             f"'cuda_ad_*'); the current variant is '{mi.variant()}'"
         )
     if key not in params:
-        raise SceneError(f"raycast: the scene parameters have no '{key}' (is 'sigma_t' a 'gridvolume'?)")
+        raise SceneError(f"the scene parameters have no '{key}' (is 'sigma_t' a 'gridvolume'?)")
     vol = params.properties[key][2]
     if not isinstance(vol, mi.Volume) or vol.class_name() != "GridVolume":
-        raise SceneError(f"raycast: '{key}' does not belong to a 'gridvolume'")
+        raise SceneError(f"'{key}' does not belong to a 'gridvolume'")
     res = [int(n) for n in vol.resolution()]  # X, Y, Z
     box = vol.bbox()
     lo = np.array(box.min, dtype=np.float64)
     hi = np.array(box.max, dtype=np.float64)
     centre, half = (lo + hi) / 2, (hi - lo) / 2
     if not (np.all(np.isfinite(half)) and np.all(half > 0)):
-        raise SceneError(f"raycast: the gridvolume's bounding box {lo.tolist()} .. {hi.tolist()} is flat or not "
+        raise SceneError(f"the gridvolume's bounding box {lo.tolist()} .. {hi.tolist()} is flat or not "
                          "finite: its 'to_world' is singular")
     rows = {}
     # resume_grad: mi.render runs integrators with gradients suspended, and rcq reads its grid there;
@@ -312,7 +312,7 @@ def _fit_axis(probe, a: int, n: int, centre, half):
     p, R = probe(a, np.vstack([np.array(cluster), spread]))
     if np.all(R == np.round(R)):
         raise SceneError(
-            f"raycast: the gridvolume's lookups along {name} come back as whole voxels, as with "
+            f"the gridvolume's lookups along {name} come back as whole voxels, as with "
             "filter_type='nearest'; rcq reads the grid's placement through trilinear lookups only. "
             "Use filter_type='trilinear' (the default)."
         )
@@ -330,7 +330,7 @@ def _fit_axis(probe, a: int, n: int, centre, half):
         first = _fit(q, R[inside], centre) + (radius, o)
     if first is None:
         raise SceneError(
-            f"raycast: could not find the gridvolume's {name} axis inside its bounding box "
+            f"could not find the gridvolume's {name} axis inside its bounding box "
             f"({int(inside.sum())} of {len(R)} probes inside, none affine); is 'sigma_t' a trilinear gridvolume "
             "with an invertible 'to_world'?"
         )
@@ -341,7 +341,7 @@ def _fit_axis(probe, a: int, n: int, centre, half):
     margin = max(_MARGIN, 0.02 * (n - 1), 4 * noise)
     if margin > (n - 1) / 4:
         raise SceneError(
-            f"raycast: float32 positions around the gridvolume ({centre.tolist()}) are too coarse to resolve its "
+            f"float32 positions around the gridvolume ({centre.tolist()}) are too coarse to resolve its "
             f"{n} voxels along {name} (lookups off by up to {noise:.3g} voxels); move the scene nearer the origin"
         )
     # Stage 2: points spread ever wider inside the slab (up to 16 times per step), placed by the last
@@ -365,7 +365,7 @@ def _fit_axis(probe, a: int, n: int, centre, half):
         p, R = probe(a, pts)
         if not np.all((R > _FACE) & (R < n - 1 - _FACE)):
             raise SceneError(
-                f"raycast: the gridvolume's {name} axis is not affine in world space (probes placed inside the "
+                f"the gridvolume's {name} axis is not affine in world space (probes placed inside the "
                 "grid came back outside); is its 'to_world' an affine transform?"
             )
         g, c0, resid = _fit(p, R, centre)
@@ -374,7 +374,7 @@ def _fit_axis(probe, a: int, n: int, centre, half):
         if np.any(err > bound):
             i = int(np.argmax(err / bound))
             raise SceneError(
-                f"raycast: the gridvolume's lookups along {name} are not an affine map of world space (off by "
+                f"the gridvolume's lookups along {name} are not an affine map of world space (off by "
                 f"{err[i]:.3g} voxels at {p[i].tolist()}, float32 allows {bound[i]:.3g}); rcq needs a trilinear "
                 "gridvolume with an affine 'to_world'"
             )
@@ -432,7 +432,7 @@ def _complete(rows: dict, res, centre, half, lo, hi) -> np.ndarray:
 def _not_determined(names: str, res, why: str):
     dims = "x".join(str(n) for n in res)
     raise SceneError(
-        f"raycast: the {dims} gridvolume has one voxel along {', '.join(names)}, where its lookups do not "
+        f"the {dims} gridvolume has one voxel along {', '.join(names)}, where its lookups do not "
         f"depend on the position, and its extent there cannot be read from Mitsuba: {why}. Give the grid at "
         "least 2 voxels along every axis (repeat the slice), or use a 'to_world' whose one-voxel axes are "
         "orthogonal to the others (and, with a single voxel-rich axis, aligned with the world's axes); a "

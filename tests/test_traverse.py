@@ -1,0 +1,87 @@
+"""mi.traverse exposes what can change between frames; params.update() applies it, validated, without a new kernel."""
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.errors import OptionError
+from rcq.io.scene import render
+from rcq.options import OPTIONS
+from tests.conftest import grid_scene
+from tests.march.test_kernel_reuse import _launch
+
+PTS = "0 0 0 0 0; 0.5 1 0.5 0.2 0.3; 1 1 1 1 0.8"
+
+
+def _scene(**integrator):
+    data = np.random.default_rng(5).uniform(0, 1, (8, 8, 8)).astype(np.float32)
+    return mi.load_dict(grid_scene(data, integrator={"type": "raycast", **integrator}, res=(16, 16),
+                                   env=[0.1, 0.1, 0.1]))
+
+
+def test_keys_follow_the_declaration_and_the_tf_kind():
+    params = mi.traverse(_scene(tf="linear", tf_points=PTS))
+    keys = {k.split(".", 1)[1] for k in params.keys() if k.startswith("integrator.")}
+    plain = {o.name for o in OPTIONS if o.traverse and not o.name.startswith("tf_")}
+    assert keys == plain | {"tf_points_value", "tf_points_color", "tf_points_alpha"}
+    params = mi.traverse(_scene(tf="window", tf_lo=0.2, tf_hi=0.6))
+    keys = {k.split(".", 1)[1] for k in params.keys() if k.startswith("integrator.")}
+    assert keys == plain | {"tf_lo", "tf_hi", "tf_color", "tf_alpha", "tf_outside_color"}
+
+
+def test_update_equals_set_options_and_reuses_the_kernel():
+    scene = _scene(tf="linear", tf_points=PTS)
+    h0, _ = _launch(lambda: render(scene))
+    params = mi.traverse(scene)
+    params["integrator.samples_per_voxel"] = 5.0
+    params["integrator.tf_points_alpha"] = mi.Float([0.0, 0.6, 0.4])
+    params["integrator.ambient"] = 0.5
+    params.update()
+    opts = scene.integrator().options
+    assert opts.samples_per_voxel == 5.0 and opts.ambient == 0.5
+    np.testing.assert_allclose(opts.tf.points[:, 4], [0.0, 0.6, 0.4], atol=1e-7)
+    h1, hit = _launch(lambda: render(scene))
+    assert (h1, hit) == (h0, True)  # new values, same compiled kernel
+    # The same image as the same options set from Python on a fresh scene.
+    other = _scene(tf="linear", tf_points="0 0 0 0 0; 0.5 1 0.5 0.2 0.6; 1 1 1 1 0.4", samples_per_voxel=5.0,
+                   ambient=0.5)
+    np.testing.assert_allclose(render(scene), render(other), atol=1e-6)
+
+
+def test_a_refused_value_changes_nothing():
+    scene = _scene(tf="window", tf_lo=0.2, tf_hi=0.6)
+    params = mi.traverse(scene)
+    params["integrator.samples_per_voxel"] = 100.0
+    with pytest.raises(OptionError, match="'samples_per_voxel' must lie in"):
+        params.update()
+    assert scene.integrator().options.samples_per_voxel == 2.0
+    assert float(mi.traverse(scene)["integrator.samples_per_voxel"][0]) == 2.0
+    params = mi.traverse(scene)
+    params["integrator.tf_hi"] = 0.1  # below tf_lo
+    with pytest.raises(OptionError, match="lo <= hi"):
+        params.update()
+    assert scene.integrator().options.tf.hi == 0.6
+    params = mi.traverse(scene)
+    params["integrator.tf_lo"] = 0.5
+    params.update()
+    assert scene.integrator().options.tf.lo == 0.5 and scene.integrator().options.tf.kind == "window"
+
+
+def test_control_points_keep_their_count():
+    scene = _scene(tf="linear", tf_points=PTS)
+    params = mi.traverse(scene)
+    params["integrator.tf_points_value"] = mi.Float([0.0, 1.0])
+    with pytest.raises(OptionError, match="must keep the shape"):
+        params.update()
+
+
+def test_parameters_taken_before_a_render_stay_connected():
+    scene = _scene(tf="linear", tf_points=PTS)
+    params = mi.traverse(scene)
+    render(scene)  # renders traverse the scene's media, and a later mi.traverse must not cut params off
+    mi.traverse(scene)
+    params["integrator.samples_per_voxel"] = 3.0
+    params.update()
+    assert scene.integrator().options.samples_per_voxel == 3.0
+    scene.integrator().set_options(samples_per_voxel=6.0)  # set from Python: the next traversal shows it
+    assert float(mi.traverse(scene)["integrator.samples_per_voxel"][0]) == 6.0
