@@ -435,9 +435,10 @@ def _default(o: Option) -> str:
 
 def markdown_table() -> str:
     """The README's option table (``python -m rcq.options`` prints it)."""
-    rows = ["| option | type | allowed | default | meaning |", "|---|---|---|---|---|"]
+    rows = ["| option | type | allowed | default | traverse | meaning |", "|---|---|---|---|---|---|"]
     for o in OPTIONS:
-        rows.append(f"| `{o.name}` | {o.type} | {_allowed(o)} | {_default(o)} | {o.doc} |")
+        rows.append(f"| `{o.name}` | {o.type} | {_allowed(o)} | {_default(o)} | {'yes' if o.traverse else ''} "
+                    f"| {o.doc} |")
     return "\n".join(rows)
 
 
