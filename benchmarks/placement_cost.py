@@ -20,8 +20,7 @@ import sys
 from common import git_rev, machine
 
 CHILD = r"""
-import sys, time
-sys.path.insert(0, {root!r})
+import time
 import rcq, drjit as dr, mitsuba as mi, numpy as np
 rcq.set_variant("llvm_ad_rgb")
 from rcq.volume.placement import grid_to_local
@@ -64,7 +63,7 @@ def main(argv=None) -> int:
     here = os.path.dirname(os.path.abspath(__file__))
     rows = []
     for n in args.n:
-        out = subprocess.run([sys.executable, "-c", CHILD.format(root=os.path.dirname(here), n=n)],
+        out = subprocess.run([sys.executable, "-c", CHILD.format(n=n)],
                              capture_output=True, text=True, check=True).stdout.split()
         first, second, loaded, peak, err = (float(x) for x in out[-5:])
         row = {"n": n, "seconds_first": first, "seconds_cached": second, "loaded_bytes": loaded,
