@@ -18,6 +18,7 @@ import drjit as dr
 import mitsuba as mi
 
 from rcq.errors import OptionError, SceneError
+from rcq.march.extent import medium_intervals, shape_is_grid_box
 from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march
 from rcq.march.scatter import make_source
@@ -99,6 +100,7 @@ class VolumeRenderer:
         self.options = options
         self._grid: Grid | None = None
         self._grid_key = None
+        self._box_path = True
         self.caches = {name: Cache() for name in CACHES}
         #: When True, each render keeps the per-ray sample counts in
         #: ``last_steps`` (evaluated with the image, in the same kernel).
@@ -120,6 +122,9 @@ class VolumeRenderer:
                 cache.clear()
             self._grid = find_grid(scene, self.options.data_format)
             self._grid_key = key
+            # The medium's extent is its shape's inside (rcq.march.extent); a
+            # cube on the grid's box needs no ray tracing for it.
+            self._box_path = shape_is_grid_box(self._grid.shape, self._grid.to_world)
             self._warn_about(scene, self._grid)
         if self._grid.data_format != self.options.data_format:
             self._grid.store(self.options.data_format)
@@ -196,7 +201,14 @@ class VolumeRenderer:
         jitter = None
         if self.options.jitter and sampler is not None:
             jitter = 1.0 - sampler.next_1d(active)  # in (0, 1]
-        C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter)
+        intervals = None
+        if not self._box_path:
+            g = plan.grid
+            sensor_medium = scene.sensors()[0].get_medium() if scene.sensors() else None
+            inside0 = sensor_medium is not None and sensor_medium.ptr == g.medium.ptr
+            intervals = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
+        C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
+                            intervals=intervals)
         if self.count_samples:
             self.last_steps = steps
             dr.schedule(steps)

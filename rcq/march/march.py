@@ -53,8 +53,7 @@ class MarchPlan:
     skipper: Skipper | None = None
 
 
-@dr.syntax
-def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None):
+def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, intervals=None):
     """Composite along rays ``o + t d``; returns ``(C or None, T or None, steps)``.
 
     Front to back, ``C`` is the composited emission (None in physical mode
@@ -62,17 +61,34 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None):
     starts from ``background`` (``mi.Color3f``) and includes it, and ``T`` is
     None. ``steps`` (``mi.Float``) counts the samples each ray took.
 
+    ``intervals``: the pieces ``[(t_in, t_out), ...]`` of each ray where the
+    medium is, in ray order (:func:`rcq.march.extent.medium_intervals`), each
+    marched in turn with one compositing state; None: the grid's box.
+
     ``jitter`` (``mi.Float`` in (0, 1], per ray) shortens the first segment
     to ``jitter * dt``, shifting every later sample by the same amount: the
     fixed sample pattern that draws wood-grain rings becomes noise that
     several samples per pixel average out. None: the first segment is whole.
     """
-    grid, opts = plan.grid, plan.opts
-    a, b, hit, t_near, t_far = local_ray(grid.to_local, o, d)
-    t0 = dr.maximum(t_near, 0.0)
-    t1 = dr.minimum(t_far, maxt)
-    active = mi.Bool(active) & hit & (t1 > t0)
+    a, b, hit, t_near, t_far = local_ray(plan.grid.to_local, o, d)
+    active = mi.Bool(active)
+    if intervals is None:
+        intervals = [(dr.maximum(t_near, 0.0), dr.minimum(t_far, maxt))]
+        active &= hit
+    comp = plan.compositor
+    acc = comp.init(dr.width(a[0]), background)
+    taken = mi.Float(0.0)
+    for t0, t1 in (reversed(intervals) if comp.reverse else intervals):
+        acc, steps = _march_interval(plan, acc, a, b, o, d, t0, t1, active & (t1 > t0), jitter)
+        taken += steps
+    C, T = comp.finish(acc)
+    return C, T, taken
 
+
+@dr.syntax
+def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
+    """One interval [t0, t1] of the rays (unit-cube frame ``a + t b``, world ``o + t d``), composited onto ``acc``."""
+    grid, opts = plan.grid, plan.opts
     h = grid.voxel_length
     dt = dr.opaque(mi.Float, h / opts.samples_per_voxel)
     inv_dt = dr.opaque(mi.Float, opts.samples_per_voxel / h)
@@ -90,8 +106,9 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None):
     V = -mi.Vector3f(d)
     comp = plan.compositor
     reverse = comp.reverse
-    acc = comp.init(dr.width(t0), background)
     stop = comp.alive(acc) is not None
+    if stop:
+        active &= comp.alive(acc)
 
     # Segments to visit: j_lo <= j < j_hi, less a gap that the visit order i
     # (j = i front to back, n - 1 - i back to front) jumps from gap_from to gap_to.
@@ -147,5 +164,4 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None):
         active &= i < i_end
         if stop:
             active &= comp.alive(acc)
-    C, T = comp.finish(acc)
-    return C, T, taken
+    return acc, taken

@@ -32,6 +32,9 @@ class Grid:
     scale: float = 1.0  # the medium's sigma_t scale
     albedo: float | None = 0.0  # constant albedo, None if not constant
     shape_id: str = ""
+    #: the Mitsuba shape that holds the medium as its interior, and the medium
+    shape: object = field(default=None, repr=False)
+    medium: object = field(default=None, repr=False)
     phase_g: float | None = 0.0  # HG g (0: isotropic); None: a phase function raycast does not know
     phase_name: str = "IsotropicPhaseFunction"
     #: the data as stored for the kernel (:class:`rcq.volume.lookup.DataLookup`), in ``data_format``
@@ -176,6 +179,8 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
         scale=scale,
         albedo=albedo,
         shape_id=shape.id(),
+        shape=shape,
+        medium=med,
         phase_g=phase_g,
         phase_name=phase_name,
     )

@@ -69,10 +69,10 @@ def test_degenerate_grids(rng, shape):
 
 
 def test_anisotropic_voxels_and_rotated_scaled_box(rng):
-    # Mitsuba 3.9.1 does not normalise rotate()'s axis: with |axis| != 1 the matrix is no rotation and the
-    # inverse it stores (the transpose) is not its inverse. The lookups use that inverse, and so does rcq
-    # (rcq.volume.placement): an anisotropic, sheared placement.
-    T = mi.ScalarTransform4f().rotate([1, 2, 0.5], 37).scale([0.6, 0.6, 2.4])
+    # A unit axis: Mitsuba 3.9.1 does not normalise rotate()'s, and with |axis| != 1 its matrix is no
+    # rotation and the inverse it stores (the transpose) not its inverse. Voxels 1 x 1 x 4.
+    axis = np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5])
+    T = mi.ScalarTransform4f().rotate(axis.tolist(), 37).scale([0.6, 0.6, 2.4])
     d = grid_scene(_smooth((6, 6, 6), rng), to_world=T, env=BG, sensor=_persp((2.5, 3.0, 3.5), (0, 0, 0), fov=55))
     rc, ex = _pair(d)
     assert np.abs(rc - ex).max() < 1e-4

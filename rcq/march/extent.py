@@ -1,0 +1,97 @@
+r"""Where the medium is along a ray, as Mitsuba's ``volpath`` finds it.
+
+In Mitsuba 3.9.1 a ``heterogeneous`` medium exists inside the shape that
+names it as ``interior`` (read in ``src/integrators/volpath.cpp`` and
+``src/python/python/ad/integrators/volpath.py``): the ray starts in the
+sensor's medium, and at every surface it crosses the medium becomes the
+surface's interior (entering, :math:`d\cdot n < 0`) or exterior (leaving).
+Within it the medium is sampled only over its bounding box, the grid's
+``to_world`` box made *world-axis aligned* (``Medium::intersect_aabb``,
+``src/media/heterogeneous.cpp``); where that box is larger than the grid
+(a rotated grid), the gridvolume's lookup clamps to the border voxels
+(``src/volumes/grid.cpp``, ``wrap_mode="clamp"``).
+
+:func:`medium_intervals` walks the ray through the scene with
+``scene.ray_intersect`` as volpath does (a new ray spawned at every hit,
+Mitsuba's own offsets), keeps the pieces inside the volume's shape, and
+clips each to the medium's box. Non-convex shapes give several intervals;
+the camera starts inside when the sensor's medium is this one. Other shapes
+are crossed (rcq does not draw them).
+
+:func:`shape_is_grid_box` tells when the shape is the grid's own box (a
+``cube`` with the grid's corners): then the box test of
+:mod:`rcq.march.intervals` gives the same single interval at no ray
+tracing cost, and the renderer takes that path.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+
+def shape_is_grid_box(shape, to_world: np.ndarray, rtol: float = 1e-5) -> bool:
+    """Whether ``shape`` is a cube whose corners are the grid box's (``to_world``: unit cube -> world)."""
+    if shape.class_name() not in ("Cube",) and "cube" not in shape.class_name().lower():
+        return False
+    params = mi.traverse(shape)
+    if "vertex_positions" not in params:
+        return False
+    verts = np.array(params["vertex_positions"], dtype=np.float64).reshape(-1, 3)
+    corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ to_world.T
+    corners = corners[:, :3]
+    scale = max(float(np.abs(corners).max()), 1e-30)
+    # every vertex is a box corner, and every box corner is a vertex
+    dist = np.linalg.norm(verts[:, None, :] - corners[None, :, :], axis=-1)
+    return bool(dist.min(axis=1).max() <= rtol * scale and dist.min(axis=0).max() <= rtol * scale)
+
+
+@dr.syntax
+def _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max: int):
+    """Up to ``k_max`` intervals inside the shape (``t_in``, ``t_out`` lists) and how many each ray has."""
+    width = dr.width(o)
+    t_in = [dr.full(mi.Float, dr.inf, width) for _ in range(k_max)]
+    t_out = [dr.full(mi.Float, -dr.inf, width) for _ in range(k_max)]
+    count = mi.UInt32(0)
+    inside = mi.Bool(inside0)
+    start = mi.Float(0.0)  # where the current inside piece began
+    ray = mi.Ray3f(o, d)
+    t_acc = mi.Float(0.0)
+    live = mi.Bool(active)
+    while dr.hint(live, label="rcq_medium_walk"):
+        si = scene.ray_intersect(ray, live)
+        t_hit = dr.select(si.is_valid(), t_acc + si.t, dr.inf)
+        ours = si.is_valid() & (si.shape == shape_ptr)
+        entering = ours & (dr.dot(si.n, ray.d) < 0.0)
+        leaving = ours & ~entering
+        # A piece ends where the ray leaves the shape, or at maxt / infinity.
+        ends = inside & (leaving | (t_hit >= maxt) | ~si.is_valid())
+        t_end = dr.minimum(t_hit, maxt)
+        for k in range(k_max):
+            here = ends & (count == k)
+            t_in[k] = dr.select(here, start, t_in[k])
+            t_out[k] = dr.select(here, t_end, t_out[k])
+        count = dr.select(ends, count + 1, count)
+        start = dr.select(entering & ~inside, t_hit, start)
+        inside = dr.select(entering, True, dr.select(leaving, False, inside))
+        live &= si.is_valid() & (t_hit < maxt)
+        t_acc = dr.select(live, t_hit, t_acc)
+        ray = dr.select(live, si.spawn_ray(ray.d), ray)
+    return t_in, t_out, count
+
+
+def medium_intervals(scene, shape, medium, o, d, maxt, active, inside0=False, k_max: int | None = None):
+    """The pieces ``[(t_in, t_out), ...]`` of the rays ``o + t d`` where the medium is, in ray order
+    (an empty piece has ``t_in > t_out``).
+
+    ``k_max``: how many pieces to keep per ray; None counts them first (one
+    more walk) so that none is dropped.
+    """
+    shape_ptr = mi.ShapePtr(shape)
+    if k_max is None:
+        _, _, count = _walk(scene, shape_ptr, o, d, maxt, active, inside0, 1)
+        k_max = max(int(dr.max(count)[0]) if dr.width(count) else 0, 1)
+    t_in, t_out, _ = _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max)
+    _, box_in, box_out = medium.intersect_aabb(mi.Ray3f(o, d))
+    return [(dr.maximum(t_a, box_in), dr.minimum(t_b, box_out)) for t_a, t_b in zip(t_in, t_out, strict=True)]

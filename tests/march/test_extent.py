@@ -1,0 +1,120 @@
+"""The medium where volpath has it: inside its shape, within the grid's world-axis-aligned box.
+
+Each scene is rendered by Mitsuba's volpath (albedo 0: the unbiased
+estimate of L_env T) and by raycast in physical mode (f = 8, no early
+termination), and compared with the per-pixel Welch test of
+:mod:`rcq.analysis.stats`. Each case also shows that the test can fail:
+marching the grid's own box instead (what raycast did before it followed
+the shape) is detected.
+"""
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.analysis.batches import render_batches
+from rcq.analysis.stats import agreement
+from rcq.march.extent import medium_intervals, shape_is_grid_box
+
+RES = 20
+BATCHES, SPP = 8, 128
+FLOOR = 1.0 / (BATCHES * SPP)  # volpath's samples are 0 or L_env = 1: one sample's weight in a pixel mean
+
+
+def _data(n=12, seed=4):
+    rng = np.random.default_rng(seed)
+    z, y, x = np.meshgrid(*(np.linspace(0, 1, n),) * 3, indexing="ij")
+    v = 0.6 + 0.4 * np.sin(5 * x + 3 * y) * np.cos(4 * z) + 0.1 * rng.uniform(size=(n, n, n))
+    return np.clip(v, 0.05, None).astype(np.float32)
+
+
+def _scene(shape: dict, grid_to_world, integrator, sensor_medium=False, origin=(0.4, 3.2, 2.6)):
+    medium = {"type": "heterogeneous", "id": "med", "albedo": 0.0, "scale": 1.5,
+              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data()[..., None]), "to_world": grid_to_world}}
+    sensor = {"type": "perspective", "fov": 50,
+              "to_world": mi.ScalarTransform4f().look_at(origin=list(origin), target=[0, 0, 0], up=[0, 0, 1]),
+              "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": 1}}
+    if sensor_medium:
+        sensor["medium"] = {"type": "ref", "id": "med"}
+    return mi.load_dict({"type": "scene", "integrator": integrator, "med": medium, "sensor": sensor,
+                         "env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+                         "vol": {**shape, "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "med"}}})
+
+
+BOX = mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)
+
+
+def _torus_obj(path, R=0.6, r=0.25, n=48, m=24):
+    """A closed torus mesh (non-convex) around the z axis."""
+    lines = []
+    for i in range(n):
+        for j in range(m):
+            u, v = 2 * np.pi * i / n, 2 * np.pi * j / m
+            lines.append(f"v {(R + r * np.cos(v)) * np.cos(u)} {(R + r * np.cos(v)) * np.sin(u)} {r * np.sin(v)}")
+    for i in range(n):
+        for j in range(m):
+            a, b = i * m + j + 1, ((i + 1) % n) * m + j + 1
+            c, d = ((i + 1) % n) * m + (j + 1) % m + 1, i * m + (j + 1) % m + 1
+            lines += [f"f {a} {b} {c}", f"f {a} {c} {d}"]
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def _cases(tmp_path):
+    rotated = mi.ScalarTransform4f().rotate([0, 0, 1], 30).rotate([1, 0, 0], 20).scale([0.8, 0.6, 0.7]) @ BOX
+    return {
+        "sphere in a larger grid": dict(shape={"type": "sphere", "radius": 0.8}, grid_to_world=BOX),
+        "rotated grid, border clamped, in a cube": dict(shape={"type": "cube"}, grid_to_world=rotated),
+        "torus mesh": dict(shape={"type": "obj", "filename": _torus_obj(tmp_path / "torus.obj")},
+                           grid_to_world=BOX),
+        "camera inside the torus": dict(shape={"type": "obj", "filename": _torus_obj(tmp_path / "torus.obj")},
+                                        grid_to_world=BOX, sensor_medium=True, origin=(0.6, 0.0, 0.0)),
+    }
+
+
+@pytest.mark.parametrize("case", ["sphere in a larger grid", "rotated grid, border clamped, in a cube",
+                                  "torus mesh", "camera inside the torus"])
+def test_raycast_agrees_with_volpath(tmp_path, case):
+    kw = _cases(tmp_path)[case]
+    vp_scene = _scene(integrator={"type": "volpath", "max_depth": 1}, **kw)
+    vp = render_batches(vp_scene, vp_scene.integrator(), batches=BATCHES, spp=SPP, seed0=100)
+    scene = _scene(integrator={"type": "raycast", "samples_per_voxel": 8.0, "termination": 0.0}, **kw)
+    rc = render_batches(scene, scene.integrator(), batches=4, spp=32, seed0=0)
+    verdict, _ = agreement(rc, vp, alpha=0.001, floor=FLOOR)
+    assert verdict.passed, f"{case}: {verdict}"
+    # The same scene marched over the grid's box, ignoring the shape (and the
+    # border beyond the rotated box), must be told apart.
+    renderer = scene.integrator().renderer
+    renderer.grid(scene)
+    renderer._box_path = True
+    wrong = render_batches(scene, scene.integrator(), batches=4, spp=32, seed0=0)
+    verdict, _ = agreement(wrong, vp, alpha=0.001, floor=FLOOR)
+    assert not verdict.passed, f"{case}: the box alone passed too: {verdict}"
+
+
+def test_the_grid_box_cube_takes_the_box_path():
+    scene = _scene({"type": "cube"}, BOX, {"type": "raycast"})  # Mitsuba's cube is [-1, 1]^3, as BOX maps the grid
+    grid = scene.integrator().renderer.grid(scene)
+    assert shape_is_grid_box(grid.shape, grid.to_world)
+    assert scene.integrator().renderer._box_path
+    sphere = _scene({"type": "sphere"}, BOX, {"type": "raycast"})
+    grid = sphere.integrator().renderer.grid(sphere)
+    assert not shape_is_grid_box(grid.shape, grid.to_world)
+
+
+def test_intervals_of_a_torus_by_hand(tmp_path):
+    # A ray along the x axis through a torus R = 0.6, r = 0.25 crosses it on
+    # [-0.85, -0.35] and [0.35, 0.85] (|x| = R -+ r), from o = (-2, 0, 0):
+    # t in [1.15, 1.65] and [2.35, 2.85]; a triangle mesh of 48 x 24 facets
+    # is within r (1 - cos(pi/24)) = 2.1e-3 of the true surface.
+    scene = _scene({"type": "obj", "filename": _torus_obj(tmp_path / "t.obj")}, BOX, {"type": "raycast"})
+    grid = scene.integrator().renderer.grid(scene)
+    pieces = medium_intervals(scene, grid.shape, grid.medium, mi.Point3f(-2, 0, 0), mi.Vector3f(1, 0, 0),
+                              mi.Float(np.inf), mi.Bool(True))
+    got = [(float(a[0]), float(b[0])) for a, b in pieces]
+    np.testing.assert_allclose(got, [(1.15, 1.65), (2.35, 2.85)], atol=3e-3)
+    # The grid's box [-1, 1]^3 clips: a ray that starts inside the torus (sensor medium) begins at 0.
+    pieces = medium_intervals(scene, grid.shape, grid.medium, mi.Point3f(0.6, 0, 0), mi.Vector3f(1, 0, 0),
+                              mi.Float(np.inf), mi.Bool(True), inside0=True)
+    np.testing.assert_allclose([(float(a[0]), float(b[0])) for a, b in pieces], [(0.0, 0.25)], atol=3e-3)
