@@ -19,6 +19,13 @@ naive formula loses digits, and the library ``log``/``exp`` above it, where
 it does not. The switch-over points and the degrees are chosen so that the
 truncation error of the polynomial is below float32 rounding (derivations
 beside each function). Each function has a float64 NumPy twin (``*_ref``).
+
+Fixed-point compositing codes a sample's opacity to N bits, up to N = 32.
+Float32's correction errs by up to about :math:`2\cdot10^{-6}`
+relatively (measured 22 units of :math:`2^{-24}`), more than an LSB of
+:math:`\alpha' 2^N` from N = 18, so the fixed-point path corrects in float64
+instead (:func:`segment_opacity_f64`, relative error below
+:math:`2^{-48}`, derived there).
 """
 
 from __future__ import annotations
@@ -93,6 +100,76 @@ def correct_opacity(alpha, f):
     :math:`1 - 10^{-7}` (see :func:`neg_log1m`, :func:`one_minus_exp`).
     """
     return one_minus_exp(neg_log1m(alpha) / f)
+
+
+# --------------------------------------------------------------------------
+# float64 Dr.Jit versions, for fixed-point codes
+
+#: Bound on the relative error of :func:`segment_opacity_f64` (derived there).
+SEGMENT_OPACITY_F64_ERROR = 2.0**-48
+
+
+def _f64(x):
+    return dr.float64_array_t(x)(x) if dr.is_array_v(x) else x
+
+
+def neg_log1m_f64(a):
+    r"""Float64 :math:`-\ln(1-a)` for a in [0, 1] by Kahan's ``log1p``: :math:`a\,\ln w/(w-1)`, w = fl(1 - a).
+
+    Why it is accurate (Goldberg 1991, theorem 4): :math:`-\ln(1-a) = a\,g(1-a)`
+    with :math:`g(w) = \ln w/(w-1)`, and the formula evaluates g at the
+    rounded w instead of 1 - a. ``w - 1`` is exact (Sterbenz, w in [1/2, 1]),
+    and w differs from 1 - a only where a < 1/2, by a relative
+    :math:`\varepsilon = 2^{-53}` at most; there :math:`|w\,g'(w)/g(w)| =
+    |1/\ln w - w/(w-1)| \le 1/2`, so g moves by :math:`\varepsilon/2`.
+    With ``log`` within 1 ulp (:math:`2\varepsilon`, measured in the tests)
+    and one rounding each for the division and the product, the relative
+    error is at most :math:`4.5\varepsilon`. ``w == 1`` (a below
+    :math:`2^{-53}`) returns a, off by :math:`a/2 < \varepsilon`
+    relatively; a = 1 gives +inf.
+    """
+    a = dr.clip(_f64(a), 0.0, 1.0)
+    w = 1.0 - a
+    return dr.select(w == 1.0, a, a * dr.log(w) / (w - 1.0))
+
+
+def one_minus_exp_f64(t):
+    r"""Float64 :math:`1 - e^{-t}` for t >= 0 (or +inf) by Kahan's ``expm1``: :math:`(1-u)\,t/(-\ln u)`, u = fl(e^{-t}).
+
+    Why it is accurate: :math:`1 - e^{-t} = t\,k(u)` with :math:`k(u) =
+    (1-u)/(-\ln u)` evaluated at the rounded u; the error of u nearly
+    cancels, since :math:`|u\,k'(u)/k(u)| = |u/(1-u) + 1/\ln u| \le 1/2`. With
+    ``exp`` within 2 ulp (:math:`4\varepsilon`, measured), 1 - u exact for
+    u >= 1/2 (Sterbenz) and within :math:`\varepsilon` below, ``log`` within
+    :math:`2\varepsilon`, and two more roundings: at most :math:`7\varepsilon`.
+    u == 1 (t below :math:`2^{-53}`) returns t (off by t/2 relatively);
+    u == 0 (t > 745) returns 1, off by less than :math:`2^{-1074}`.
+    """
+    t = dr.maximum(_f64(t), 0.0)
+    u = dr.exp(-t)
+    return dr.select(u == 1.0, t, dr.select(u == 0.0, 1.0, (1.0 - u) * t / (-dr.log(u))))
+
+
+def segment_opacity_f64(alpha, ratio):
+    r"""Float64 opacity :math:`\alpha' = 1 - (1-\alpha)^r` of a segment r times the length alpha is given for.
+
+    ``ratio`` r == 1 returns alpha itself (exactly). Otherwise the relative
+    error is at most :math:`4.5\varepsilon` (:func:`neg_log1m_f64`) plus
+    :math:`\varepsilon` (the product with r; a relative error of
+    :math:`\tau` passes to :math:`\alpha'` times :math:`\tau e^{-\tau}/
+    (1-e^{-\tau}) \le 1`) plus :math:`7\varepsilon`
+    (:func:`one_minus_exp_f64`): :math:`12.5\varepsilon < 2^{-49}`, stated
+    with a factor 2 to spare as :data:`SEGMENT_OPACITY_F64_ERROR` =
+    :math:`2^{-48}` and checked in the tests. r is taken as given: where it is
+    a float32 segment length over h, :math:`\alpha'` is the opacity of that
+    float32 length.
+    """
+    alpha = _f64(alpha)
+    ratio = _f64(ratio)
+    corrected = one_minus_exp_f64(neg_log1m_f64(alpha) * ratio)
+    # alpha = 1: 1 over any positive length (inf * r); a zero length has no opacity.
+    corrected = dr.select(ratio > 0.0, dr.select(alpha >= 1.0, 1.0, corrected), 0.0)
+    return dr.select(ratio == 1.0, alpha, corrected)
 
 
 # --------------------------------------------------------------------------
