@@ -106,7 +106,7 @@ def test_quantization_property(x, bits, rounding):
 
     x = np.array(x, dtype=np.float32)
     k = np.array(fx.quantize(mi.Float(x), bits, rounding), dtype=np.uint64)
-    ref = [twins.quantize_int_ref(float(v), bits, rounding) for v in x]
+    ref = [twins.code(float(v), bits, rounding) for v in x]
     assert k.tolist() == ref
     assert np.all(k <= 2**bits)
     assert np.all(np.abs(k / 2.0**bits - x) <= (0.5 if rounding == "nearest" else 1.0) * 2.0**-bits + 1e-12)

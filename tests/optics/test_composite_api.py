@@ -67,3 +67,37 @@ def test_composite_rejects_bad_arrays():
         rcq.composite(np.zeros((1, 3, 3)), np.zeros((1, 2)))
     with pytest.raises(OptionError, match="alphas"):
         rcq.composite(None, np.array([[np.nan]]))
+
+
+def _fresh_python(code: str) -> str:
+    """Run code in a new interpreter (no variant set yet); returns its stdout."""
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    env = {k: v for k, v in os.environ.items() if k != "RCQ_VARIANT"}
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+def test_composite_before_any_variant_selects_the_default():
+    out = _fresh_python(
+        "import numpy as np, mitsuba as mi, rcq\n"
+        "assert mi.variant() is None\n"
+        "_, A = rcq.composite(np.ones((1, 1, 3)), [[3 / 256]], accumulation_bits=8, rounding='truncate')\n"
+        "print(mi.variant(), A[0] * 256)\n")
+    assert out.split() == ["llvm_ad_rgb", "3.0"]
+
+
+def test_composite_refuses_a_scalar_variant():
+    out = _fresh_python(
+        "import numpy as np, mitsuba as mi, rcq\n"
+        "mi.set_variant('scalar_rgb')\n"
+        "try:\n"
+        "    rcq.composite(np.ones((1, 1, 3)), [[0.5]])\n"
+        "except rcq.BackendError as e:\n"
+        "    print(e)\n")
+    assert "needs a JIT variant" in out and "scalar_rgb" in out

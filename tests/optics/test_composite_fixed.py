@@ -1,11 +1,25 @@
-"""Fixed-point compositing (rcq.optics.composite.fixed): exact products, bit for bit the integer twin."""
+"""Fixed-point compositing (rcq.optics.composite.fixed): exact products, bit for bit the integer twin.
 
+The hard inputs are the values on the N-bit grid k/2^N (truncate must keep
+code k), the ties (k + 1/2)/2^N (nearest must round them up), 0 and 1, the
+report's worst case alpha = c = 2^-N and near-opaque sequences; they are
+drawn as often as random floats.
+"""
+
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import rcq
 from rcq.optics.composite import fixed as fx
+from rcq.optics.composite.twins import code
+
+BITS = [8, 12, 16, 24]
+ORDERS = ["front_to_back", "back_to_front"]
+ROUNDINGS = ["nearest", "truncate"]
 
 
 def _sequences(rng, rays=24, n=60):
@@ -52,3 +66,132 @@ def test_fog_vanishes_in_8_bits_and_survives_in_float():
     assert abs((1 - A[0]) - (1 - 1 / 1024) ** 1024) < 1e-6
     _, A8 = rcq.composite(c, a, accumulation_bits=8)
     assert A8[0] == 0.0
+
+
+def _hard_values(rng, bits, size):
+    """Grid values, ties, 0, 1, 2^-N, 1 - 2^-N and random floats, each a fifth of the draws."""
+    one = 2**bits
+    k = rng.integers(0, one, size)
+    choices = np.stack([
+        rng.integers(0, one + 1, size) / one,  # k / 2^N
+        (k + 0.5) / one,  # ties
+        rng.choice([0.0, 1.0, 1.0 / one, 1.0 - 1.0 / one], size),
+        rng.uniform(0, 1, size),
+        10.0 ** rng.uniform(-bits * 0.3 - 1, 0, size),  # small ones, down to below an LSB
+    ])
+    return choices[rng.integers(0, 5, size), np.arange(size)]
+
+
+@pytest.mark.parametrize("rounding", ROUNDINGS)
+@pytest.mark.parametrize("bits", BITS)
+def test_one_sample_is_coded_from_its_exact_value(rng, bits, rounding):
+    # One sample of colour 1 in front of nothing: A = R(a 2^N / 2^N) = a and
+    # C = R(2^N a 2^N / 2^2N) = a, so the buffer shows the opacity's code.
+    one = 2**bits
+    ks = np.arange(one + 1) if bits <= 12 else np.unique(np.r_[0, 1, 2, one - 1, one, rng.integers(0, one, 4000)])
+    grid = ks / one
+    ties = (ks[:-1] + 0.5) / one
+    x = np.r_[grid, ties, rng.uniform(0, 1, 2000)]
+    C, A = rcq.composite(np.ones((x.size, 1, 3)), x[:, None], accumulation_bits=bits, rounding=rounding)
+    expected = np.array([code(v, bits, rounding) for v in x])
+    assert np.array_equal(A * one, expected)
+    assert np.array_equal(C[:, 0] * one, expected)
+    # On the grid, the code is k in both roundings; a tie is k + 1 nearest, k truncated.
+    assert np.array_equal(expected[:grid.size], ks)
+    assert np.array_equal(expected[grid.size:grid.size + ties.size], ks[:-1] + (rounding == "nearest"))
+
+
+def test_issue_15_smallest_case():
+    # alpha = 3/256 at 8 bits truncated is code 3 (it was 2: alpha went
+    # through tau and back in float32 and came out below 3/256).
+    _, A = rcq.composite(np.ones((1, 1, 3)), [[3 / 256]], accumulation_bits=8, rounding="truncate")
+    assert A[0] * 256 == 3.0
+
+
+@pytest.mark.parametrize("compositing", ORDERS)
+@pytest.mark.parametrize("rounding", ROUNDINGS)
+@pytest.mark.parametrize("bits", BITS)
+def test_hard_sequences_bit_for_bit(rng, bits, rounding, compositing):
+    rays, n = 16, 24
+    a = _hard_values(rng, bits, rays * n).reshape(rays, n)
+    c = _hard_values(rng, bits, rays * n * 3).reshape(rays, n, 3)
+    bg = _hard_values(rng, bits, 3)
+    kw = dict(compositing=compositing, accumulation_bits=bits, rounding=rounding)
+    C, A = rcq.composite(c, a, bg, **kw)
+    Ci, Ai = rcq.composite_int_ref(c, a, bg, **kw)
+    assert np.array_equal(C, Ci)
+    if A is not None:
+        assert np.array_equal(A, Ai)
+
+
+@pytest.mark.parametrize("compositing", ORDERS)
+@pytest.mark.parametrize("rounding", ROUNDINGS)
+@pytest.mark.parametrize("bits", BITS)
+def test_near_opaque_and_worst_case_sequences_bit_for_bit(bits, rounding, compositing):
+    one = 2.0**bits
+    lsb = 1.0 / one
+    seqs = [
+        [1 - lsb] * 6,  # one LSB of transmittance each: nearest closes it, truncate never does
+        [1 - 3 * lsb, 1 - lsb, 1 - 2.5 * lsb, 1 - lsb],  # with a tie
+        [1.0, 0.5, 1 - lsb, lsb],  # opaque first: nothing behind counts
+        [lsb] * 6,  # the report's worst case, alpha = c = 2^-N
+        [0.5 * lsb] * 6,  # half an LSB: a tie at 0
+        [0.0, lsb, 0.0, 1.0, 0.0, lsb],
+    ]
+    n = max(map(len, seqs))
+    a = np.array([s + [0.0] * (n - len(s)) for s in seqs])
+    c = np.where(np.arange(len(seqs))[:, None, None] == 3, lsb, np.array([1.0, 0.5, 1 - lsb]))
+    c = np.broadcast_to(c, a.shape + (3,)).copy()
+    kw = dict(compositing=compositing, accumulation_bits=bits, rounding=rounding)
+    C, A = rcq.composite(c, a, [1.0, 0.5, 0.0], **kw)
+    Ci, Ai = rcq.composite_int_ref(c, a, [1.0, 0.5, 0.0], **kw)
+    assert np.array_equal(C, Ci)
+    if A is not None:
+        assert np.array_equal(A, Ai)
+        # Six samples of 1 - 2^-N: nearest reaches 1 at the second, truncate
+        # keeps exactly one LSB of transmittance (each step adds floor(a y / 2^N) = 0 at y = 1).
+        assert A[0] == (1.0 if rounding == "nearest" else 1 - lsb)
+
+
+@st.composite
+def _hard_case(draw):
+    bits = draw(st.sampled_from(BITS + [1, 2, 31, 32]))
+    one = 2**bits
+    value = st.one_of(
+        st.integers(0, one).map(lambda k: k / one),
+        st.integers(0, one - 1).map(lambda k: (k + 0.5) / one),
+        st.sampled_from([0.0, 1.0, 1.0 / one, 1.0 - 1.0 / one]),
+        st.floats(0.0, 1.0, allow_nan=False),
+        st.floats(0.0, 1.0, allow_nan=False, width=32),
+    )
+    rays, n = draw(st.integers(1, 3)), draw(st.integers(1, 8))
+    a = np.array(draw(st.lists(value, min_size=rays * n, max_size=rays * n))).reshape(rays, n)
+    c = np.array(draw(st.lists(value, min_size=rays * n * 3, max_size=rays * n * 3))).reshape(rays, n, 3)
+    bg = np.array(draw(st.lists(value, min_size=3, max_size=3)))
+    return bits, c, a, bg
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_hard_case(), st.sampled_from(ROUNDINGS), st.sampled_from(ORDERS))
+def test_fixed_point_property_on_grid_values_and_ties(case, rounding, compositing):
+    bits, c, a, bg = case
+    kw = dict(compositing=compositing, accumulation_bits=bits, rounding=rounding)
+    C, A = rcq.composite(c, a, bg, **kw)
+    Ci, Ai = rcq.composite_int_ref(c, a, bg, **kw)
+    assert np.array_equal(C, Ci)
+    if A is not None:
+        assert np.array_equal(A, Ai)
+
+
+def test_quantize_is_exact_next_to_ties():
+    # Float64 values one ulp either side of a grid value and of a tie, at 32
+    # bits: y + 0.5 rounds y = k + 1/2 - 2^-22 (one ulp below a tie near 2^31)
+    # up to k + 1; the kernel's floor-and-fraction must not.
+    F64 = dr.float64_array_t(mi.Float)
+    bits = 32
+    k = np.array([1, 12345, 2**31, 2**32 - 2], dtype=np.float64)
+    for centre in (k / 2.0**bits, (k + 0.5) / 2.0**bits):
+        x = np.r_[centre, np.nextafter(centre, 0), np.nextafter(centre, 1)]
+        for rounding in ROUNDINGS:
+            got = np.array(fx.quantize(F64(x), bits, rounding), dtype=np.uint64)
+            assert got.tolist() == [code(v, bits, rounding) for v in x]

@@ -16,8 +16,13 @@ state) with:
 
 * ``reverse``: whether samples come back to front;
 * ``init(n, background)``: the loop state (a Dr.Jit PyTree) for n rays;
-* ``step(state, tau, color)``: add a sample of optical depth ``tau`` (and
-  colour, None for absorption only);
+* ``step(state, tau, color, alpha=None)``: add a sample of optical depth
+  ``tau`` (and colour, None for absorption only). ``alpha`` is the sample's
+  opacity where the caller has it (float32 or float64, tau may then be
+  None): fixed point codes it to N bits directly, rather than ``1 -
+  exp(-tau)``; the float strategies composite tau and ignore it;
+* ``uses_alpha``: whether ``step`` uses ``alpha`` (so a caller computes it
+  only then);
 * ``alive(state)``: the early-termination mask, or None if it never stops;
 * ``finish(state)``: ``(C, T)`` as float32; ``C`` includes the background for
   the back-to-front strategies (it starts the buffer), ``T`` is None there;

@@ -12,7 +12,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.errors import OptionError
+from rcq.errors import BackendError, OptionError
 from rcq.optics.composite import COMPOSITINGS, ROUNDINGS, make
 from rcq.optics.opacity import neg_log1m
 
@@ -42,19 +42,39 @@ def check_inputs(colors, alphas, background, compositing, accumulation_bits, rou
     return c, a, bg
 
 
+def _ensure_variant() -> None:
+    """Select the default JIT variant when none is set; refuse a scalar one."""
+    from rcq import backend
+
+    variant = mi.variant()
+    if variant is None:
+        backend.set_variant()  # llvm_ad_rgb (or $RCQ_VARIANT), with clear errors
+    elif not variant.startswith(backend.SUPPORTED_PREFIXES):
+        raise BackendError(f"composite: needs a JIT variant (llvm_* or cuda_*), not {variant!r}; "
+                           f"call rcq.set_variant('{backend.DEFAULT_VARIANT}')")
+
+
 @dr.syntax
-def _run(comp, C_flat, A_flat, n_rays: int, n_samples: int, bg):
-    """The compositing loop over given samples; returns the final loop state."""
+def _run(comp, C_flat, A_flat, n_rays: int, n_samples: int, bg, fixed: bool):
+    """The compositing loop over given samples; returns the final loop state.
+
+    Fixed point reads float64 samples and hands the strategy the opacity
+    itself; float reads float32 and hands it the optical depth.
+    """
     acc = comp.init(n_rays, bg)
     reverse = comp.reverse
     ray = dr.arange(mi.UInt32, n_rays)
+    F = type(A_flat)
     i = mi.UInt32(0)
     while i < n_samples:
         k = (n_samples - 1 - i) if reverse else i
         idx = ray * n_samples + k
-        alpha = dr.gather(mi.Float, A_flat, idx)
-        color = mi.Color3f(*(dr.gather(mi.Float, C_flat, idx * 3 + j) for j in range(3)))
-        acc = comp.step(acc, neg_log1m(alpha), color)
+        alpha = dr.gather(F, A_flat, idx)
+        rgb = [dr.gather(F, C_flat, idx * 3 + j) for j in range(3)]
+        if fixed:
+            acc = comp.step(acc, None, rgb, alpha=alpha)
+        else:
+            acc = comp.step(acc, neg_log1m(alpha), mi.Color3f(*rgb))
         i += 1
     return acc
 
@@ -62,6 +82,14 @@ def _run(comp, C_flat, A_flat, n_rays: int, n_samples: int, bg):
 def composite(colors, alphas, background=None, *, compositing: str = "front_to_back",
               accumulation_bits: int = 0, rounding: str = "nearest"):
     """Composite sample sequences as the ray caster does.
+
+    Float mode (``accumulation_bits=0``) runs the float32 kernels on the
+    inputs rounded to float32. Fixed point codes each colour and opacity to
+    N bits from its float64 value exactly (``Q_N`` of
+    :mod:`rcq.optics.composite.fixed`): a value on the grid :math:`k/2^N`
+    gets code k, a tie :math:`(k+1/2)/2^N` code k + 1 (nearest, half up) or
+    k (truncate). The kernels need a JIT variant: with none set, the default
+    (``llvm_ad_rgb``, or ``$RCQ_VARIANT``) is selected.
 
     Args:
         colors: (rays, samples, 3) in [0, 1], or None (absorption only).
@@ -75,17 +103,23 @@ def composite(colors, alphas, background=None, *, compositing: str = "front_to_b
     Returns:
         ``(C, A)``: the colour (rays, 3), including the background (behind
         the accumulated opacity), and the accumulated opacity A (rays,) for
-        front to back (None back to front, which keeps no A).
+        front to back (None back to front, which keeps no A). In fixed
+        point, C and A are the buffer's values :math:`k/2^N`, exact in
+        float64; front to back, the background is added in float64,
+        ``C + (1 - A) * background``.
     """
     c, a, bg = check_inputs(colors, alphas, background, compositing, accumulation_bits, rounding)
+    _ensure_variant()
     rays, n = a.shape
+    fixed = bool(accumulation_bits)
     comp = make(compositing, int(accumulation_bits), rounding, 0.0, True)
+    F, dtype = (dr.float64_array_t(mi.Float), np.float64) if fixed else (mi.Float, np.float32)
     bg_dr = None
     if bg is not None and comp.reverse:
-        bg_dr = mi.Color3f(*(mi.Float(bg[:, j].astype(np.float32)) for j in range(3)))
-    acc = _run(comp, mi.Float(c.astype(np.float32).ravel()), mi.Float(a.astype(np.float32).ravel()),
-               rays, n, bg_dr)
-    if accumulation_bits:
+        bg_dr = [F(bg[:, j].astype(dtype)) for j in range(3)]
+        bg_dr = tuple(bg_dr) if fixed else mi.Color3f(*bg_dr)
+    acc = _run(comp, F(c.astype(dtype).ravel()), F(a.astype(dtype).ravel()), rays, n, bg_dr, fixed)
+    if fixed:
         # Read the integer buffer itself: k / 2^N is exact in float64.
         scale = 1.0 / float(2**accumulation_bits)
         Ck, Ak = comp.buffer(acc)

@@ -13,9 +13,38 @@ saturating accumulator does). The report's loops (sections 3.1, 3.2),
 are evaluated on such integers with every product formed exactly (up to
 :math:`3N \le 96` bits, in 128-bit arithmetic built from 64-bit limbs) and
 only the value written back to the buffer rounded to N bits:
-``nearest`` (half up) or ``truncate`` (towards zero). The sample's colour and
-opacity enter already rounded to N bits (:func:`quantize`): an opacity below
-half an LSB becomes 0, which is the report's fog failure.
+``nearest`` (half up) or ``truncate`` (towards zero). The buffer saturates
+at 1.
+
+**The codes of a sample.** Its colour and opacity enter rounded to N bits
+(:func:`quantize`): :math:`Q_N(x) = \lfloor x 2^N \rfloor` (truncate) or
+:math:`\lfloor x 2^N + 1/2 \rfloor` (nearest), from the value given, exactly:
+the scaling by :math:`2^N` is exact in float64 for a float32 or float64 x,
+and so are ``floor`` and the fraction :math:`y - \lfloor y\rfloor` that
+decides the half-up step (``y + 0.5`` could round up when y lies within
+half an ulp below a tie). An opacity below half an LSB becomes 0: the
+report's fog failure.
+
+The opacity coded is the sample's own when the caller has it (``alpha`` of
+``step``): :func:`rcq.composite`'s inputs, and in the march a TF opacity at
+f = 1 over a whole segment, or without opacity correction. Then the code
+is the report's, also for values on the grid :math:`k/2^N` (truncate) and
+for ties :math:`(k+1/2)/2^N` (nearest). Otherwise the opacity is computed:
+:math:`\hat\alpha` for :math:`\alpha' = 1 - (1-\alpha)^r` with
+:func:`~rcq.optics.opacity.segment_opacity_f64`, or for :math:`1 -
+e^{-\tau}` (physical mode, given only tau) with
+:func:`~rcq.optics.opacity.one_minus_exp_f64`, with
+:math:`|\hat\alpha - \alpha'| \le \delta\,\alpha'`, :math:`\delta = 2^{-48}`.
+:math:`Q_N` is constant between consecutive boundaries :math:`b` (the
+grid :math:`k/2^N` for truncate, the ties :math:`(k+1/2)/2^N` for nearest),
+so :math:`Q_N(\hat\alpha) \ne Q_N(\alpha')` needs a boundary between
+:math:`\hat\alpha` and :math:`\alpha'`, hence :math:`|\alpha' - b| \le
+\delta\alpha' \le 2^{-48}`. That interval is :math:`2\delta\alpha' 2^N \le
+2^{-15}` LSB wide for N <= 32, so it holds at most one boundary: the code
+moves by at most 1, and only for an :math:`\alpha'` within :math:`2^{-48}`
+relatively of a boundary. (:math:`\alpha = 3/4` at f = 2 has :math:`\alpha'
+= 1/2` exactly, on the grid: such a case, though the float64 result
+happens to be exact there.)
 
 The strategies :class:`FixedFrontToBack` and :class:`FixedBackToFront` hold
 the buffer as UInt64 integers (loop state) and expose it exactly through
@@ -31,7 +60,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.optics.opacity import TAU_MAX, one_minus_exp
+from rcq.optics.opacity import TAU_MAX, one_minus_exp_f64
 
 
 def _u64():
@@ -73,11 +102,16 @@ def shift_round(h, l, s: int, rounding: str):
 
 
 def quantize(x, bits: int, rounding: str):
-    """float in [0, 1] -> UInt64 k = x 2^bits rounded (clamped to [0, 2^bits])."""
+    """Float32 or float64 x in [0, 1] -> UInt64 code ``Q_N(x)`` (clamped to [0, 2^bits]), exactly.
+
+    ``nearest`` rounds half up. See the module docstring for why it is exact.
+    """
     F = _f64()
-    y = F(dr.clip(x, 0.0, 1.0)) * float(2**bits)
-    y = dr.floor(y + 0.5) if rounding == "nearest" else dr.floor(y)  # half up, as the twin
-    return _u64()(y)
+    y = dr.clip(F(x), 0.0, 1.0) * float(2**bits)
+    k = dr.floor(y)
+    if rounding == "nearest":
+        k = dr.select(y - k >= 0.5, k + 1.0, k)
+    return _u64()(k)
 
 
 def to_float(k, bits: int):
@@ -118,6 +152,13 @@ def btf_step(iC, ic, ia, bits: int, rounding: str):
 # strategies (see rcq.optics.composite for the protocol)
 
 
+def _opacity_code(tau, alpha, bits: int, rounding: str):
+    """The N-bit code of the sample's opacity: of alpha when given, else of 1 - exp(-tau) in float64."""
+    if alpha is None:
+        alpha = one_minus_exp_f64(dr.minimum(tau, TAU_MAX))
+    return quantize(alpha, bits, rounding)
+
+
 @dataclass
 class FixedFTBState:
     """Loop state of fixed-point front to back: the buffer's integers."""
@@ -139,6 +180,7 @@ class FixedBTFState:
 
 class FixedFrontToBack:
     reverse = False
+    uses_alpha = True
 
     def __init__(self, bits: int, rounding: str, termination: float, with_color: bool):
         self.bits, self.rounding, self.with_color = bits, rounding, with_color
@@ -150,8 +192,8 @@ class FixedFrontToBack:
         z = lambda: dr.zeros(_u64(), n)  # noqa: E731
         return FixedFTBState(z(), z(), z(), z())
 
-    def step(self, state, tau, color):
-        ia = quantize(one_minus_exp(dr.minimum(tau, TAU_MAX)), self.bits, self.rounding)
+    def step(self, state, tau, color, alpha=None):
+        ia = _opacity_code(tau, alpha, self.bits, self.rounding)
         if color is None:
             ic = [_u64()(0)] * 3
         else:
@@ -176,6 +218,7 @@ class FixedFrontToBack:
 
 class FixedBackToFront:
     reverse = True
+    uses_alpha = True
 
     def __init__(self, bits: int, rounding: str, with_color: bool):
         self.bits, self.rounding, self.with_color = bits, rounding, with_color
@@ -184,12 +227,12 @@ class FixedBackToFront:
         U = _u64()
         if background is None:
             return FixedBTFState(dr.zeros(U, n), dr.zeros(U, n), dr.zeros(U, n))
-        bg = mi.Color3f(background)
+        bg = background if isinstance(background, (tuple, list)) else mi.Color3f(background)
         q = [quantize(bg[j], self.bits, self.rounding) + dr.zeros(U, n) for j in range(3)]
         return FixedBTFState(*q)
 
-    def step(self, state, tau, color):
-        ia = quantize(one_minus_exp(dr.minimum(tau, TAU_MAX)), self.bits, self.rounding)
+    def step(self, state, tau, color, alpha=None):
+        ia = _opacity_code(tau, alpha, self.bits, self.rounding)
         ic = [_u64()(0)] * 3 if color is None else [quantize(color[j], self.bits, self.rounding) for j in range(3)]
         C = btf_step([state.C0, state.C1, state.C2], ic, ia, self.bits, self.rounding)
         return FixedBTFState(*C)

@@ -115,6 +115,7 @@ def btf_step(state: BackToFront, tau_k, color_k=None) -> BackToFront:
 
 class FloatFrontToBack:
     reverse = False
+    uses_alpha = False
 
     def __init__(self, termination: float, with_color: bool):
         self.with_color = with_color
@@ -124,7 +125,7 @@ class FloatFrontToBack:
     def init(self, n, background=None):
         return FrontToBack.zeros(n, self.with_color)
 
-    def step(self, state, tau, color):
+    def step(self, state, tau, color, alpha=None):
         return ftb_step(state, tau, color)
 
     def alive(self, state):
@@ -136,6 +137,7 @@ class FloatFrontToBack:
 
 class FloatBackToFront:
     reverse = True
+    uses_alpha = False
 
     def __init__(self, with_color: bool):
         self.with_color = with_color
@@ -144,7 +146,7 @@ class FloatBackToFront:
         C = dr.zeros(mi.Color3f, n) if background is None else mi.Color3f(background)
         return BackToFront(C, dr.zeros(mi.Color3f, n))
 
-    def step(self, state, tau, color):
+    def step(self, state, tau, color, alpha=None):
         return btf_step(state, tau, color)
 
     def alive(self, state):

@@ -1,21 +1,23 @@
-"""Twins of :func:`rcq.composite`: float64 without rounding, and fixed point in integers.
+"""Twins of :func:`rcq.composite`: float64 without rounding, and fixed point on exact rationals.
 
 :func:`composite_ref` runs the report's loops (sections 3.1, 3.2) literally
-in float64. :func:`composite_int_ref` runs them on N-bit integers in
-Python's unbounded integers; the fixed-point kernels equal it bit for bit.
+in float64: the reference for the float kernels. :func:`composite_int_ref`
+runs them as the report's fixed-point hardware does (section 3: values
+:math:`k/2^N`, inputs rounded to N bits, exact products, each buffer write
+rounded), on :class:`fractions.Fraction` values and written independently of
+the kernels: the fixed-point kernels equal it bit for bit.
 """
 
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
-import drjit as dr
-import mitsuba as mi
 import numpy as np
 
 from rcq.errors import OptionError
+from rcq.optics.composite import COMPOSITINGS, ROUNDINGS
 from rcq.optics.composite.api import check_inputs
-from rcq.optics.opacity import neg_log1m, one_minus_exp
 
 
 def composite_ref(colors, alphas, background=None, *, compositing: str = "front_to_back"):
@@ -40,66 +42,97 @@ def composite_ref(colors, alphas, background=None, *, compositing: str = "front_
 
 
 # --------------------------------------------------------------------------
-# integer twin (Python ints, unbounded)
+# integer twin: the report's arithmetic on exact rationals
 
 
-def _round_div(x: int, s: int, rounding: str) -> int:
-    if rounding == "nearest":
-        return (x + (1 << (s - 1))) >> s
-    return x >> s
-def quantize_int_ref(x: float, bits: int, rounding: str) -> int:
-    y = min(max(float(x), 0.0), 1.0) * 2**bits
-    return int(math.floor(y + 0.5)) if rounding == "nearest" else int(math.floor(y))
+def code(x, bits: int, rounding: str) -> int:
+    """The N-bit code of a value x, clamped to [0, 1]: floor(x 2^N), or floor(x 2^N + 1/2) for nearest.
+
+    x is anything :class:`~fractions.Fraction` takes exactly: int, float,
+    Fraction, ``"3/256"``; a NumPy float is read through ``float`` (exact).
+    """
+    return _to_grid(min(max(_exact(x), Fraction(0)), Fraction(1)), bits, rounding)
 
 
-def ftb_step_int_ref(C: list, A: int, c: list, a: int, bits: int, rounding: str):
-    one = 1 << bits
-    y = one - A
-    C = [min(Ck + _round_div(ck * a * y, 2 * bits, rounding), one) for Ck, ck in zip(C, c, strict=True)]
-    A = min(A + _round_div(a * y, bits, rounding), one)
-    return C, A
+def _exact(x) -> Fraction:
+    if isinstance(x, (Fraction, int, str)):
+        return Fraction(x)
+    return Fraction(float(x))
 
 
-def btf_step_int_ref(C: list, c: list, a: int, bits: int, rounding: str):
-    one = 1 << bits
-    return [min(_round_div(Ck * (one - a) + ck * a, bits, rounding), one) for Ck, ck in zip(C, c, strict=True)]
+def _to_grid(x: Fraction, bits: int, rounding: str) -> int:
+    y = x * 2**bits
+    return math.floor(y + Fraction(1, 2)) if rounding == "nearest" else math.floor(y)
+
+
+def _write(x: Fraction, bits: int, rounding: str) -> Fraction:
+    """One buffer write: x >= 0 rounded to N bits, saturated at 1."""
+    return min(Fraction(_to_grid(x, bits, rounding), 2**bits), Fraction(1))
 
 
 def composite_int_ref(colors, alphas, background=None, *, compositing: str = "front_to_back",
                       accumulation_bits: int = 8, rounding: str = "nearest"):
-    """Integer twin of :func:`rcq.composite` in fixed point (Python ints, exact).
+    r"""Integer twin of :func:`rcq.composite` in fixed point: the report's section 3 on exact rationals.
 
-    Inputs are first made float32, as the kernel receives them.
+    Every value is a :class:`~fractions.Fraction` :math:`k/2^N`. Each input
+    (colour, opacity, back-to-front background) is coded from its exact
+    value, :math:`Q_N(x)/2^N` with :func:`code`; products are exact; each
+    write to the buffer is rounded to N bits and saturates at 1:
+
+    .. math::
+
+        \text{front to back:}\quad C \leftarrow \min(C + R(c\,\alpha\,(1-A)), 1),\quad
+        A \leftarrow \min(A + R(\alpha\,(1-A)), 1); \qquad
+        \text{back to front:}\quad C \leftarrow \min(R(C\,(1-\alpha) + c\,\alpha), 1).
+
+    It shares no code with the kernels (neither their quantizer nor their
+    128-bit products).
+
+    Args:
+        colors: rays x samples x 3 nested sequences (or an array), or None
+            (colour 0); entries anything :func:`code` takes.
+        alphas: rays x samples opacities, front sample first.
+        background: 3 or rays x 3 values, or None. Back to front it starts
+            the buffer (coded, clamped to 1); front to back it is added after
+            the buffer as :func:`rcq.composite` adds it, in float64:
+            ``C + (1 - A) * background``.
+
+    Returns:
+        ``(C (rays, 3), A (rays,) or None)`` as float64 arrays of the
+        buffer's values (exact: :math:`k/2^N` with N <= 32).
     """
-    c, a, bg = check_inputs(colors, alphas, background, compositing, accumulation_bits, rounding)
     bits = int(accumulation_bits)
-    if bits == 0:
-        raise OptionError("composite_int_ref: accumulation_bits must be 1 to 32")
-    c32 = c.astype(np.float32).astype(np.float64)
-    a32 = a.astype(np.float32)
-    # The kernel turns alpha into tau and back (neg_log1m, one_minus_exp) in
-    # float32 before quantizing: reproduce that exactly with the kernels.
-    a_used = np.array(one_minus_exp(dr.minimum(neg_log1m(mi.Float(a32.ravel())), 1e6)),
-                      dtype=np.float64).reshape(a.shape)
-    q = lambda x: quantize_int_ref(x, bits, rounding)  # noqa: E731
-    rays, n = a.shape
+    if compositing not in COMPOSITINGS:
+        raise OptionError(f"composite_int_ref: 'compositing' must be one of {COMPOSITINGS} (got {compositing!r})")
+    if rounding not in ROUNDINGS:
+        raise OptionError(f"composite_int_ref: 'rounding' must be one of {ROUNDINGS} (got {rounding!r})")
+    if not 1 <= bits <= 32:
+        raise OptionError(f"composite_int_ref: 'accumulation_bits' must be 1 to 32 (got {accumulation_bits!r})")
+    q = lambda x: Fraction(code(x, bits, rounding), 2**bits)  # noqa: E731
+    R = lambda x: _write(x, bits, rounding)  # noqa: E731
+    rays = len(alphas)
+    if background is not None and np.ndim(background) == 1:
+        background = [background] * rays
     C_out = np.zeros((rays, 3))
     A_out = np.zeros(rays)
-    one = 1 << bits
     for r in range(rays):
+        a_seq = [q(x) for x in alphas[r]]
+        n = len(a_seq)
+        c_seq = [[Fraction(0)] * 3] * n if colors is None else [[q(x) for x in colors[r][k]] for k in range(n)]
         if compositing == "front_to_back":
-            C, A = [0, 0, 0], 0
-            for k in range(n):
-                C, A = ftb_step_int_ref(C, A, [q(x) for x in c32[r, k]], q(a_used[r, k]), bits, rounding)
-            C_out[r] = [x / one for x in C]
-            A_out[r] = A / one
+            C, A = [Fraction(0)] * 3, Fraction(0)
+            for c, a in zip(c_seq, a_seq, strict=True):
+                C = [min(Cj + R(cj * a * (1 - A)), Fraction(1)) for Cj, cj in zip(C, c, strict=True)]
+                A = min(A + R(a * (1 - A)), Fraction(1))
+            A_out[r] = float(A)
         else:
-            C = [0, 0, 0] if bg is None else [q(float(np.float32(x))) for x in bg[r]]
-            for k in range(n - 1, -1, -1):
-                C = btf_step_int_ref(C, [q(x) for x in c32[r, k]], q(a_used[r, k]), bits, rounding)
-            C_out[r] = [x / one for x in C]
-    if compositing == "front_to_back":
-        if bg is not None:
-            C_out = C_out + (1.0 - A_out)[:, None] * bg
-        return C_out, A_out
-    return C_out, None
+            C = [Fraction(0)] * 3 if background is None else [q(x) for x in background[r]]
+            for c, a in zip(reversed(c_seq), reversed(a_seq), strict=True):
+                C = [R(Cj * (1 - a) + cj * a) for Cj, cj in zip(C, c, strict=True)]
+        C_out[r] = [float(x) for x in C]
+    if compositing == "back_to_front":
+        return C_out, None
+    if background is not None:
+        bg = np.array([[float(_exact(x)) for x in row] for row in background])
+        C_out = C_out + (1.0 - A_out)[:, None] * bg
+    return C_out, A_out
