@@ -11,6 +11,15 @@ optical depth
 * TF mode: :math:`\tau = -\ln(1-\alpha(v))\,\ell/h`, i.e. the opacity
   :math:`\alpha` of one voxel length h corrected for the step.
 
+Fixed-point compositing codes the segment's opacity to N bits, so it is
+handed the opacity itself, :math:`\alpha' = 1 - (1-\alpha)^r`: r = 1/f on a
+whole segment (exactly 1 at f = 1, where :math:`\alpha' = \alpha` is coded
+as it is), r = :math:`\ell/h` on a first (jittered) or last segment, r = 1
+without opacity correction; pre-integrated entries hold whole segments, r =
+:math:`\ell/\Delta t`. The correction is computed in float64
+(:func:`~rcq.optics.opacity.segment_opacity_f64`; the code it can move is
+derived in :mod:`rcq.optics.composite.fixed`).
+
 Only the work the options call for is traced: no colour in physical mode,
 no termination test when termination is off, no background lookup without
 an environment emitter.
@@ -25,7 +34,7 @@ import numpy as np
 from rcq.march.scatter import make_source
 from rcq.march.skip import occupied_interval, skipper_for
 from rcq.optics import composite
-from rcq.optics.opacity import neg_log1m
+from rcq.optics.opacity import neg_log1m, segment_opacity_f64
 from rcq.options import RaycastOptions
 from rcq.volume.classify import make_classifier
 from rcq.volume.grid import Grid
@@ -61,6 +70,35 @@ def _local_ray(grid: Grid, o, d):
     b = M @ mi.Vector3f(d)
     hit, t_near, t_far = unit_box_interval(a, b)
     return a, b, hit, t_near, t_far
+
+
+def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool, preintegrated: bool,
+                   corrected: bool):
+    """``sample_alpha(alpha, j, length)``: segment j's opacity for fixed point (see the module docstring).
+
+    A whole segment is neither the last nor a first one shortened by jitter.
+    """
+    F64 = dr.float64_array_t(mi.Float)
+    if preintegrated:
+        r_whole, inv_length = F64(1.0), 1.0 / F64(dt)
+    elif corrected:
+        r_whole, inv_length = dr.opaque(F64, 1.0 / opts.samples_per_voxel), dr.opaque(F64, 1.0 / h)
+    else:
+        return lambda alpha, j, length: alpha  # every sample weighs one voxel length: r = 1
+
+    def sample_alpha(alpha, j, length):
+        if alpha is None:  # physical mode: only tau
+            return None
+        whole = j + 1.0 < n
+        if jittered:
+            whole &= (j > 0.0) | (offset == 0.0)
+        r = dr.select(whole, r_whole, F64(length) * inv_length)
+        # A branch, not a select: where every lane of a packet has r == 1 (f = 1,
+        # whole segments) the float64 log and exp are not evaluated.
+        return dr.if_stmt((alpha, r), r != 1.0, lambda a, r: segment_opacity_f64(a, r),
+                          lambda a, r: F64(a))
+
+    return sample_alpha
 
 
 @dr.syntax
@@ -118,6 +156,10 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
                             with_color)
     reverse = comp.reverse
     acc = comp.init(dr.width(t0), background)
+    # Fixed point codes each segment's opacity: the exponent r of its
+    # correction, on whole segments and on the others (see the docstring).
+    sample_alpha = _segment_alpha(opts, dt, h, offset, n, jitter is not None, lookup is not None,
+                                  classify is not None and corrected) if comp.uses_alpha else None
     stop = comp.alive(acc) is not None
 
     skipper = None
@@ -184,6 +226,7 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
         e = dr.select(j + 1.0 >= n, t1, dr.minimum(dr.fma(j + 1.0, dt, t0) - offset, t1))
         length = e - s
         p = a + b * (0.5 * (s + e))
+        alpha = None  # physical mode has only tau
         if lookup is not None:
             v_new = tex.eval(a + b * (s if reverse else e))[0]
             v_front = v_new if reverse else v_carried
@@ -202,7 +245,7 @@ def march(grid: Grid, opts: RaycastOptions, o, d, maxt, active, lights=(), view=
             color = None
             if source is not None:
                 color = source(dr.fma(mi.Vector3f(d), 0.5 * (s + e), mi.Point3f(o)))
-        acc = comp.step(acc, tau, color)
+        acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length) if comp.uses_alpha else None)
         taken += 1.0
         i += 1.0
         if gap_from is not None:

@@ -1,12 +1,19 @@
 """Quantized compositing and storage precision inside the integrator."""
 
+from decimal import Decimal, localcontext
+
+import mitsuba as mi
 import numpy as np
 import pytest
 
 from rcq.io.scene import load_scene, render
+from rcq.march.march import march
+from rcq.optics.composite.twins import composite_int_ref
+from rcq.optics.transfer import LinearTF
 from rcq.options import RaycastOptions
 from rcq.volume.classify import classify_voxels, classify_voxels_ref
-from tests.conftest import scene_path
+from rcq.volume.grid import find_grid
+from tests.conftest import grid_scene, scene_path
 
 
 def _fog(**d):
@@ -85,3 +92,141 @@ def test_bad_precision_options(d, words):
     with pytest.raises(OptionError) as err:
         load_scene(scene_path("fog.xml"), **{k: str(v) for k, v in d.items()})
     assert words in str(err.value)
+
+
+# --------------------------------------------------------------------------
+# The march's fixed point against the integer twin, ray by ray.
+#
+# An 8^3 grid on [-1, 1]^3 (h = 1/4) of integer values 0 .. K-1, seen head-on
+# along -z through voxel centres: t runs from 4 to 6 exactly in float32, so
+# at f = 1 the 8 segments are whole, each samples a voxel centre (value
+# exactly an integer, no interpolation weight), and a linear TF with a
+# control point at each integer returns that point's (colour, alpha)
+# exactly. The samples of ray (y, x), front first, are data[7 .. 0, y, x].
+
+
+def _hard_rgba(rng, bits, k):
+    """k float32 (r, g, b, alpha) rows from grid values, ties, 0, 1, 2^-N, 1 - 2^-N and random floats."""
+    one = 2**bits
+    top = min(one, 2**22)  # ties (j + 1/2)/2^N are float32 for j < 2^23
+    pick = [
+        lambda n: rng.integers(0, one + 1, n) / one,
+        lambda n: (rng.integers(0, top, n) + 0.5) / one,
+        lambda n: rng.choice([0.0, 1.0, 1.0 / one, 1.0 - 1.0 / one], n),
+        lambda n: rng.uniform(0, 1, n),
+    ]
+    vals = np.stack([p(4 * k) for p in pick])[rng.integers(0, 4, 4 * k), np.arange(4 * k)]
+    vals = vals.astype(np.float32).astype(np.float64)  # what the kernel's TF holds
+    return vals.reshape(k, 4)
+
+
+def _columns(grid, opts, shape):
+    Z, Y, X = shape
+    iy, ix = np.meshgrid(np.arange(Y), np.arange(X), indexing="ij")
+    x, y = -1 + (ix.ravel() + 0.5) * 2 / X, -1 + (iy.ravel() + 0.5) * 2 / Y
+    o = np.c_[x, y, np.full(x.size, 5.0)].astype(np.float32)
+    d = np.tile(np.float32([0, 0, -1]), (x.size, 1))
+    C, T, steps = march(grid, opts, mi.Point3f(*o.T), mi.Vector3f(*d.T), mi.Float(np.inf), True)
+    C = np.array(C, dtype=np.float64).T
+    T = None if T is None else np.array(T, dtype=np.float64)
+    return C, T, np.array(steps), iy.ravel(), ix.ravel()
+
+
+def _check_against_twin(C, T, colors, alphas, bits, rounding, compositing):
+    Ci, Ai = composite_int_ref(colors, alphas, compositing=compositing, accumulation_bits=bits, rounding=rounding)
+    # k / 2^N (N <= 24) and 1 - k / 2^N are exact in the march's float32 output.
+    assert np.array_equal(C, Ci)
+    if compositing == "front_to_back":
+        assert np.array_equal(1.0 - T, Ai)
+
+
+@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
+@pytest.mark.parametrize("rounding", ["nearest", "truncate"])
+@pytest.mark.parametrize("bits", [8, 12, 16, 24])
+def test_march_fixed_point_equals_integer_twin_at_f_1(rng, bits, rounding, compositing):
+    K = 64
+    rgba = _hard_rgba(rng, bits, K)
+    tf = LinearTF(np.c_[np.arange(K), rgba])
+    data = rng.integers(0, K, (8, 8, 8)).astype(np.float32)
+    grid = find_grid(mi.load_dict(grid_scene(data)))
+    opts = RaycastOptions(tf=tf, samples_per_voxel=1.0, termination=0.0, accumulation_bits=bits,
+                          rounding=rounding, compositing=compositing)
+    C, T, steps, iy, ix = _columns(grid, opts, data.shape)
+    assert np.all(steps == 8)
+    idx = data[::-1, iy, ix].T.astype(np.int64)  # (rays, 8), front sample first
+    _check_against_twin(C, T, rgba[idx, :3], rgba[idx, 3], bits, rounding, compositing)
+
+
+def _corrected_exact(alpha: float, r: float) -> Decimal:
+    with localcontext() as ctx:
+        ctx.prec = 60
+        return 1 - ((1 - Decimal(alpha)).ln() * Decimal(r)).exp()
+
+
+@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
+@pytest.mark.parametrize("rounding", ["nearest", "truncate"])
+@pytest.mark.parametrize("bits", [8, 16, 24])
+def test_march_fixed_point_at_f_2_codes_the_corrected_opacity(rng, bits, rounding, compositing):
+    # f = 2: 16 segments of h/2 per column; the grid is constant along z, so
+    # each sample of column (y, x) has opacity alpha' = 1 - (1 - alpha)^(1/2)
+    # of that column's alpha. Columns whose exact alpha' lies within 2^-40 of
+    # a code boundary are left out: elsewhere the derived bound (2^-48
+    # relative) leaves the code no room to move, and the twin, given alpha'
+    # to float64 precision, must agree bit for bit.
+    K = 16
+    rgba = _hard_rgba(rng, bits, K)
+    rgba[:, 3] = np.r_[rng.uniform(0, 1, K - 2), 0.0, 1.0].astype(np.float32)
+    shift = 0.5 if rounding == "nearest" else 0.0
+    a_exact = [_corrected_exact(a, 0.5) for a in rgba[:, 3]]
+    far = [abs((y * 2**bits + Decimal(shift)) - round(y * 2**bits + Decimal(shift))) > Decimal(2.0**-40) * 2**bits
+           or a in (0.0, 1.0) for y, a in zip(a_exact, rgba[:, 3], strict=True)]
+    col = rng.integers(0, K, (8, 8))
+    data = np.broadcast_to(col, (8, 8, 8)).astype(np.float32)
+    grid = find_grid(mi.load_dict(grid_scene(data)))
+    opts = RaycastOptions(tf=LinearTF(np.c_[np.arange(K), rgba]), samples_per_voxel=2.0, termination=0.0,
+                          accumulation_bits=bits, rounding=rounding, compositing=compositing)
+    C, T, steps, iy, ix = _columns(grid, opts, data.shape)
+    assert np.all(steps == 16)
+    k = col[iy, ix]
+    keep = np.array(far)[k]
+    alphas = np.repeat(np.array([float(y) for y in a_exact])[k][:, None], 16, axis=1)
+    colors = np.repeat(rgba[k, None, :3], 16, axis=1)
+    _check_against_twin(C[keep], None if T is None else T[keep], colors[keep], alphas[keep], bits, rounding,
+                        compositing)
+    assert keep.mean() > 0.8  # the exclusions are rare: the test still sees most columns
+
+
+def test_march_alpha_three_quarters_at_f_2_is_a_boundary_case():
+    # alpha = 3/4 at f = 2: alpha' = 1 - sqrt(1/4) = 1/2 exactly, on the grid
+    # (code 2^(N-1)). The float64 correction may land an ulp either side, so
+    # the code may be 2^(N-1) - 1 under truncate, never further off; here it
+    # comes out exact (segment_opacity_f64(0.75, 0.5) == 0.5).
+    data = np.zeros((8, 8, 8), np.float32)
+    tf = LinearTF([[0, 1, 1, 1, 0.75], [1, 1, 1, 1, 0.75]])
+    grid = find_grid(mi.load_dict(grid_scene(data)))
+    opts = RaycastOptions(tf=tf, samples_per_voxel=2.0, termination=0.0, accumulation_bits=16,
+                          rounding="truncate")
+    C, T, steps, _, _ = _columns(grid, opts, data.shape)
+    # One sample: A = 1/2. Sixteen: the exact buffer has A_k = 1 - 2^-k to 16 bits,
+    # A_16 = 1 - 2^-16 (each step halves the transmittance exactly).
+    assert np.all(1.0 - T == 1 - 2.0**-16)
+
+
+@pytest.mark.parametrize("d", [
+    {"order": "post", "f": 2, "jitter": True},
+    {"order": "pre", "f": 0.5},
+    {"order": "preintegrated", "f": 2, "jitter": True},
+    {"order": "preintegrated", "f": 1, "compositing": "back_to_front"},
+])
+def test_fixed_point_segments_converge_to_float(d):
+    # Partial segments (the jittered first one, the last) carry r = length/h
+    # (or length/dt pre-integrated): a wrong exponent there would leave an
+    # error of a whole sample's opacity, far above the 24-bit rounding
+    # (512 samples at most, each within 2^-24: 3e-5).
+    kw = {k: v for k, v in d.items() if k not in ("jitter",)}
+    scene = load_scene(scene_path("fog.xml"), fog="0.01", **{k: str(v) for k, v in kw.items()})
+    scene.integrator().set_options(jitter=d.get("jitter", False))
+    flt = render(scene, seed=3)
+    scene.integrator().set_options(accumulation_bits=24)
+    b24 = render(scene, seed=3)
+    assert np.abs(b24 - flt).max() < 1e-4
