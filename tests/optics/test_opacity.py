@@ -126,7 +126,8 @@ def _segment_opacity_exact(alpha: float, r: float) -> Decimal:
 
 
 def test_segment_opacity_f64_within_its_bound(rng):
-    alphas = np.r_[_rand_alpha(rng, 300), (10.0 ** rng.uniform(-38, -12, 100)).astype(np.float32),
+    # Down to the smallest normal float32 (1.2e-38): the backend flushes subnormals to 0.
+    alphas = np.r_[_rand_alpha(rng, 300), (10.0 ** rng.uniform(-37.9, -12, 100)).astype(np.float32),
                    np.float32([0.75, 7 / 16, 3 / 256, 1 - 2**-24])].astype(np.float64)
     for r in (1 / 64, 1 / 3, 0.5, 2 / 3, 0.999, 2.0, 64.0, float(rng.uniform(0.01, 4))):
         got = np.array(op.segment_opacity_f64(mi.Float(alphas.astype(np.float32)), r))
