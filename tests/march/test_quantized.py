@@ -224,8 +224,10 @@ def test_fixed_point_segments_converge_to_float(d):
     # error of a whole sample's opacity, far above the 24-bit rounding
     # (512 samples at most, each within 2^-24: 3e-5).
     kw = {k: v for k, v in d.items() if k not in ("jitter",)}
-    scene = load_scene(scene_path("fog.xml"), fog="0.01", **{k: str(v) for k, v in kw.items()})
-    scene.integrator().set_options(jitter=d.get("jitter", False))
+    scene = load_scene(scene_path("fog.xml"), fog="0.01", res="24", **{k: str(v) for k, v in kw.items()})
+    # A 256^2 table: float and fixed point share it, and the auto size for the
+    # fog's step (4096^2) would cost seconds to build.
+    scene.integrator().set_options(jitter=d.get("jitter", False), preintegration_table=256)
     flt = render(scene, seed=3)
     scene.integrator().set_options(accumulation_bits=24)
     b24 = render(scene, seed=3)
