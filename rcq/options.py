@@ -112,7 +112,9 @@ OPTIONS: tuple[Option, ...] = (
            "background)", choices=COMPOSITINGS),
     Option("accumulation_bits", "integer", 0,
            "0 = float32 (fog-safe: compensated optical depth); 1 to 32 = fixed-point buffer of N fractional "
-           "bits: exact products, every written value and each sample's colour and opacity rounded to N bits",
+           "bits: exact products, every written value rounded, each sample's colour and opacity rounded to N "
+           "bits from its exact value (the correction in float64, within 2^-48 relatively; at f = 1 a TF "
+           "opacity is coded as it is)",
            lo=1, hi=32, zero="float"),
     Option("rounding", "string", "nearest", "fixed point: `nearest` (half up) or `truncate`", choices=ROUNDINGS),
     Option("storage_bits", "integer", 0,

@@ -13,6 +13,15 @@ segments visited. A segment of length :math:`\ell` has the optical depth
 * pre-integrated: the table's opacity of the segment's end values, its
   optical depth scaled by :math:`\ell/\Delta t`.
 
+Fixed-point compositing codes the segment's opacity to N bits, so it is
+handed the opacity itself, :math:`\alpha' = 1 - (1-\alpha)^r`: r = 1/f on a
+whole segment (exactly 1 at f = 1, where :math:`\alpha' = \alpha` is coded
+as it is), r = :math:`\ell/h` on a first (jittered) or last segment, r = 1
+without opacity correction; pre-integrated entries hold whole segments, r =
+:math:`\ell/\Delta t`. The correction is computed in float64
+(:func:`~rcq.optics.opacity.segment_opacity_f64`; the code it can move is
+derived in :mod:`rcq.optics.composite.fixed`).
+
 :class:`MarchPlan` holds the pieces a configuration needs, made once per
 render outside the loop (the classifier, the pre-integration table, the
 single-scattering source, the compositor, the skipper): only the work the
@@ -29,7 +38,7 @@ import mitsuba as mi
 from rcq.march import segments
 from rcq.march.intervals import local_ray
 from rcq.march.skip import Skipper, visit_range
-from rcq.optics.opacity import neg_log1m
+from rcq.optics.opacity import neg_log1m, segment_opacity_f64
 from rcq.options import RaycastOptions
 from rcq.volume.grid import Grid
 
@@ -51,6 +60,35 @@ class MarchPlan:
     table: object = None
     source: object = None
     skipper: Skipper | None = None
+
+
+def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool, preintegrated: bool,
+                   corrected: bool):
+    """``sample_alpha(alpha, j, length)``: segment j's opacity for fixed point (see the module docstring).
+
+    A whole segment is neither the last nor a first one shortened by jitter.
+    """
+    F64 = dr.float64_array_t(mi.Float)
+    if preintegrated:
+        r_whole, inv_length = F64(1.0), 1.0 / F64(dt)
+    elif corrected:
+        r_whole, inv_length = dr.opaque(F64, 1.0 / opts.samples_per_voxel), dr.opaque(F64, 1.0 / h)
+    else:
+        return lambda alpha, j, length: alpha  # every sample weighs one voxel length: r = 1
+
+    def sample_alpha(alpha, j, length):
+        if alpha is None:  # physical mode: only tau
+            return None
+        whole = j + 1.0 < n
+        if jittered:
+            whole &= (j > 0.0) | (offset == 0.0)
+        r = dr.select(whole, r_whole, F64(length) * inv_length)
+        # A branch, not a select: where every lane of a packet has r == 1 (f = 1,
+        # whole segments) the float64 log and exp are not evaluated.
+        return dr.if_stmt((alpha, r), r != 1.0, lambda a, r: segment_opacity_f64(a, r),
+                          lambda a, r: F64(a))
+
+    return sample_alpha
 
 
 def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, intervals=None):
@@ -109,6 +147,10 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
     stop = comp.alive(acc) is not None
     if stop:
         active &= comp.alive(acc)
+    # Fixed point codes each segment's opacity: the exponent r of its
+    # correction, on whole segments and on the others (see the docstring).
+    sample_alpha = _segment_alpha(opts, dt, h, offset, n, jitter is not None, table_lookup is not None,
+                                  classify is not None and corrected) if comp.uses_alpha else None
 
     # Segments to visit: j_lo <= j < j_hi, less a gap that the visit order i
     # (j = i front to back, n - 1 - i back to front) jumps from gap_from to gap_to.
@@ -138,6 +180,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
         s, e = segments.bounds(j, t0, t1, dt, n, offset)
         length = e - s
         t_mid = 0.5 * (s + e)
+        alpha = None  # physical mode has only tau
         if table_lookup is not None:
             v_new = lookup.eval(a + b * (s if reverse else e))[0]
             v_front = v_new if reverse else v_carried
@@ -156,7 +199,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
             color = None
             if source is not None:
                 color = source(dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
-        acc = comp.step(acc, tau, color)
+        acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length) if comp.uses_alpha else None)
         taken += 1.0
         i += 1.0
         if gap_from is not None:

@@ -153,7 +153,37 @@ def grid_to_local(params, key: str = "sigma_t.data") -> np.ndarray:
         for a in range(3):
             if res[a] > 1:
                 rows[a] = _fit_axis(probe, a, res[a], centre, half)
-    return _complete(rows, res, centre, half, lo, hi)
+    return _snap(_complete(rows, res, centre, half, lo, hi), np.maximum(np.abs(lo), np.abs(hi)))
+
+
+def _snap(L: np.ndarray, reach: np.ndarray, rel: float = 1e-7, digits: int = 12) -> np.ndarray:
+    """Coefficients that are short binary fractions, made exact.
+
+    The fit resolves a coefficient to about a float32 ulp (the probes'
+    rounding, averaged). Where a number of at most ``digits`` + 1 significant
+    bits lies within ``rel`` (relatively) of a coefficient, or 0 lies within
+    ``rel`` of its row's scale, no lookup can tell the two apart, and the
+    short one is what the scene wrote (scales 2 or 0.5, translations -1,
+    zeros): it is taken, so that samples meant for voxel centres land on
+    them. Other coefficients are kept as fitted.
+    """
+    out = L.copy()
+    for r in range(3):
+        scale = float(np.abs(L[r, :3]).max())
+        for c in range(4):
+            x = L[r, c]
+            zero = rel * scale * (1.0 if c < 3 else 1.0 + float(reach.max()))
+            if abs(x) <= zero:
+                out[r, c] = 0.0
+                continue
+            e = np.floor(np.log2(abs(x)))
+            for k in range(digits + 1):
+                step = 2.0 ** (e - k)
+                q = np.round(x / step) * step
+                if abs(q - x) <= rel * abs(x):
+                    out[r, c] = q
+                    break
+    return out
 
 
 # -- probing -------------------------------------------------------------

@@ -272,3 +272,18 @@ def test_not_a_gridvolume():
     med = mi.load_dict({"type": "heterogeneous", "sigma_t": 1.0})
     with pytest.raises(SceneError, match="is 'sigma_t' a 'gridvolume'"):
         grid_to_local(mi.traverse(med))
+
+
+@pytest.mark.parametrize("to_world, expected", [
+    # translate(-1) scale(2): u = (p + 1) / 2
+    (mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2),
+     [[0.5, 0, 0, 0.5], [0, 0.5, 0, 0.5], [0, 0, 0.5, 0.5]]),
+    # scale (4, 0.25, 1) then translate by (3, -0.5, 0.125): u = ((x - 3) / 4, (y + 0.5) * 4, z - 0.125)
+    (mi.ScalarTransform4f().translate([3, -0.5, 0.125]).scale([4, 0.25, 1]),
+     [[0.25, 0, 0, -0.75], [0, 4, 0, 2], [0, 0, 1, -0.125]]),
+])
+def test_short_binary_placements_come_back_exactly(rng, to_world, expected):
+    # Written with short binary fractions, the placement is recovered bit for
+    # bit, so that samples meant for voxel centres land on them.
+    L = grid_to_local(mi.traverse(_medium(rng.uniform(0.1, 1, (5, 6, 7)).astype(np.float32), to_world)))
+    assert np.array_equal(L[:3], np.array(expected, dtype=np.float64)), L
