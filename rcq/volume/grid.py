@@ -191,23 +191,32 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
 
 
 def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> None:
-    """Compare our lookup with the medium's own sigma_t at random points."""
+    """Compare our lookup with the medium's own sigma_t at random points, inside the grid's box and
+    beyond it (where a rotated grid's bounding box reaches: the border voxels, ``wrap_mode="clamp"``)."""
     rng = np.random.default_rng(seed)
-    u = rng.uniform(0.02, 0.98, size=(n, 3))
-    world = (grid.to_world @ np.c_[u, np.ones(n)].T).T[:, :3]
-    mei = dr.zeros(mi.MediumInteraction3f, n)
-    mei.p = mi.Point3f(world[:, 0], world[:, 1], world[:, 2])
-    _, _, sigma_t = medium.get_scattering_coefficients(mei)
-    theirs = np.array(sigma_t)
-    theirs = theirs[0] if theirs.ndim == 2 else theirs
-    ours = trilinear_ref(grid.data, u) * grid.scale  # the float64 twin: no lookup needed yet
+    inside = rng.uniform(0.02, 0.98, size=(n, 3))
+    outside = rng.uniform(-0.4, 1.4, size=(4 * n, 3))
+    outside = outside[np.any((outside < -0.02) | (outside > 1.02), axis=1)][:n]
     tol = 2e-3 * float(np.abs(grid.data).max()) * abs(grid.scale) + 1e-6
-    err = float(np.abs(ours - theirs).max())
-    if err > tol:
-        raise SceneError(
-            "the grid as reconstructed disagrees with Mitsuba's own gridvolume "
-            f"(max difference {err:.3g}, allowed {tol:.3g}); please report this scene"
-        )
+    for u, where in ((outside, "outside"), (inside, "inside")):  # a wrap mode shows outside first
+        world = (grid.to_world @ np.c_[u, np.ones(len(u))].T).T[:, :3]
+        mei = dr.zeros(mi.MediumInteraction3f, len(u))
+        mei.p = mi.Point3f(world[:, 0], world[:, 1], world[:, 2])
+        _, _, sigma_t = medium.get_scattering_coefficients(mei)
+        theirs = np.array(sigma_t)
+        theirs = theirs[0] if theirs.ndim == 2 else theirs
+        ours = trilinear_ref(grid.data, u) * grid.scale  # the float64 twin: no lookup needed yet
+        err = float(np.abs(ours - theirs).max())
+        if err > tol and where == "outside":
+            raise SceneError(
+                "the gridvolume's lookups beyond its box are not its border voxels (max difference "
+                f"{err:.3g}): is its 'wrap_mode' 'repeat' or 'mirror'? rcq reads the default, 'clamp', only"
+            )
+        if err > tol:
+            raise SceneError(
+                "the grid as reconstructed disagrees with Mitsuba's own gridvolume "
+                f"(max difference {err:.3g}, allowed {tol:.3g}); please report this scene"
+            )
 
 
 def trilinear_ref(data: np.ndarray, u: np.ndarray) -> np.ndarray:

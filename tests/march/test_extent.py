@@ -118,3 +118,39 @@ def test_intervals_of_a_torus_by_hand(tmp_path):
     pieces = medium_intervals(scene, grid.shape, grid.medium, mi.Point3f(0.6, 0, 0), mi.Vector3f(1, 0, 0),
                               mi.Float(np.inf), mi.Bool(True), inside0=True)
     np.testing.assert_allclose([(float(a[0]), float(b[0])) for a, b in pieces], [(0.0, 0.25)], atol=3e-3)
+
+
+@pytest.mark.parametrize("case", ["sphere in a larger grid", "rotated grid, border clamped, in a cube", "torus mesh"])
+def test_skipping_stays_exact_on_the_general_path(tmp_path, case):
+    # Empty blocks (a zero slab through the data) inside shapes that are not
+    # the grid's box: the skipped march is the full march, bit for bit.
+    kw = _cases(tmp_path)[case]
+    images = []
+    for skip in (True, False):
+        scene = _scene(integrator={"type": "raycast", "samples_per_voxel": 2.0, "termination": 0.0,
+                                   "empty_space_skipping": skip}, **kw)
+        params = mi.traverse(scene)
+        key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+        data = np.array(params[key])
+        data[:, :, :10] = 0.0  # the first of two blocks along x empty, with the voxel its stencils reach
+        params[key] = mi.TensorXf(data)
+        params.update()
+        images.append(np.array(mi.render(scene, spp=2, seed=1)))
+        if skip:
+            assert scene.integrator().renderer.plan(scene).skipper is not None
+    assert np.array_equal(images[0], images[1])
+
+
+@pytest.mark.parametrize("wrap_mode", ["repeat", "mirror"])
+def test_other_wrap_modes_are_refused_with_a_message(wrap_mode):
+    from rcq.errors import SceneError
+
+    medium = {"type": "heterogeneous", "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data()[..., None]),
+                                                   "to_world": BOX, "wrap_mode": wrap_mode}}
+    scene = mi.load_dict({"type": "scene", "vol": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium}})
+    with pytest.raises(SceneError, match="wrap_mode' 'repeat' or 'mirror'"):
+        mi.load_dict({"type": "raycast"}).renderer.grid(scene)
+    # the default reads as Mitsuba reads it
+    medium["sigma_t"]["wrap_mode"] = "clamp"
+    scene = mi.load_dict({"type": "scene", "vol": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium}})
+    mi.load_dict({"type": "raycast"}).renderer.grid(scene)
