@@ -20,7 +20,16 @@ Text forms, used by the XML plugin and the CLI:
 * points: ``"v r g b a; v r g b a; ..."`` (commas or spaces between numbers);
 * a JSON file: ``{"type": "linear", "points": [[v, r, g, b, a], ...]}`` or
   ``{"type": "window", "lo": 69.2, "hi": 70.8, "color": [1, 1, 1],
-  "alpha": 1, "outside_color": [0, 0, 0]}``.
+  "alpha": 1, "outside_color": [0, 0, 0]}``;
+* the forms of VTK, ParaView and 3D Slicer, built as a :class:`LinearTF`:
+  a colour transfer function and a separate opacity curve
+  (``{"type": "color_opacity", "color": [[v, r, g, b], ...], "opacity":
+  [[v, a], ...]}``, :func:`color_opacity_tf`), a colour map by name
+  (matplotlib's) over a value range with an opacity curve
+  (``{"type": "colormap", "colormap": "bone", "range": [lo, hi],
+  "opacity": [[v, a], ...]}``, :func:`colormap_tf`), and a window/level
+  ramp (``{"type": "window_level", "window": 400, "level": 40, "alpha":
+  0.5}``, :func:`window_level_tf`).
 """
 
 from __future__ import annotations
@@ -271,12 +280,113 @@ def parse_points(text: str) -> np.ndarray:
     return np.array(out)
 
 
+def _curve(name: str, rows, width: int) -> np.ndarray:
+    """Rows ``(value, c1, ...)`` of ``width`` numbers, values strictly increasing, sorted as given."""
+    try:
+        arr = np.array(rows, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise OptionError(f"transfer function: '{name}' must be rows of {width} numbers (got {rows!r})") from None
+    if arr.ndim != 2 or arr.shape[1] != width or arr.shape[0] < 1:
+        raise OptionError(f"transfer function: '{name}' must be rows of {width} numbers (got shape {arr.shape})")
+    if not np.all(np.isfinite(arr)):
+        raise OptionError(f"transfer function: '{name}' must be finite")
+    if np.any(np.diff(arr[:, 0]) <= 0):
+        raise OptionError(f"transfer function: the values of '{name}' must be strictly increasing "
+                          f"(got {arr[:, 0].tolist()})")
+    _check_unit(f"the colours or opacities of '{name}'", arr[:, 1:])
+    return arr
+
+
+def color_opacity_tf(color, opacity) -> LinearTF:
+    """A colour curve and a separate opacity curve (VTK's ``vtkColorTransferFunction`` and
+    ``vtkPiecewiseFunction``, as ParaView and 3D Slicer store them) as one :class:`LinearTF`.
+
+    Args:
+        color: rows ``(value, r, g, b)``, values strictly increasing.
+        opacity: rows ``(value, alpha)``, values strictly increasing.
+
+    Both are piecewise linear and constant beyond their ends; the result has
+    a control point at every value of either curve, so it equals both
+    exactly (the product form of a 1D RGBA TF).
+    """
+    c = _curve("color", color, 4)
+    o = _curve("opacity", opacity, 2)
+    xs = np.union1d(c[:, 0], o[:, 0])
+    rgb = [np.interp(xs, c[:, 0], c[:, j]) for j in (1, 2, 3)]
+    return LinearTF(np.column_stack([xs, *rgb, np.interp(xs, o[:, 0], o[:, 1])]))
+
+
+def colormap_tf(colormap: str, range, opacity, samples: int = 17) -> LinearTF:
+    """A matplotlib colour map by name spread over ``range = (lo, hi)``, with an opacity curve.
+
+    The map is sampled at ``samples`` evenly spaced values of the range and
+    joined linearly (the kernel evaluates a piecewise-linear TF exactly, and
+    its cost grows with the number of points: 17 samples keep every listed
+    map within a few 8-bit levels of matplotlib's own).
+
+    Args:
+        colormap: a matplotlib colour map name (``gray``, ``bone``, ``viridis``, ...).
+        range: (lo, hi), data values where the map starts and ends.
+        opacity: rows ``(value, alpha)`` in data values.
+    """
+    import matplotlib
+
+    try:
+        cmap = matplotlib.colormaps[colormap]
+    except (KeyError, TypeError):
+        raise OptionError(f"transfer function: 'colormap' must be a matplotlib colour map name "
+                          f"(e.g. gray, bone, viridis, inferno; got {colormap!r})") from None
+    try:
+        lo, hi = (float(v) for v in range)
+    except (TypeError, ValueError):
+        raise OptionError(f"transfer function: 'range' must be two numbers lo, hi (got {range!r})") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise OptionError(f"transfer function: colour map 'range' needs finite lo < hi (got {range!r})")
+    if not (isinstance(samples, int) and 2 <= samples <= 256):
+        raise OptionError(f"transfer function: 'samples' must be an integer from 2 to 256 (got {samples!r})")
+    t = np.linspace(0.0, 1.0, samples)
+    rgb = np.asarray(cmap(t), dtype=np.float64)[:, :3]
+    return color_opacity_tf(np.column_stack([lo + t * (hi - lo), rgb]), opacity)
+
+
+def window_level_tf(window: float, level: float, alpha: float = 1.0, color=(1.0, 1.0, 1.0),
+                    colormap: str | None = None) -> LinearTF:
+    """The window/level ramp of radiology viewers as a TF.
+
+    Opacity rises linearly from 0 at ``level - window/2`` to ``alpha`` at
+    ``level + window/2`` and stays there; the colour is ``color``, or
+    ``colormap`` spread over the window (dark to bright, as a grey-scale
+    window shows it).
+    """
+    for name, val in (("window", window), ("level", level)):
+        if not isinstance(val, (int, float)) or not math.isfinite(val):
+            raise OptionError(f"transfer function: '{name}' must be a finite number (got {val!r})")
+    if window <= 0:
+        raise OptionError(f"transfer function: 'window' must be > 0 (got {window!r})")
+    lo, hi = level - window / 2.0, level + window / 2.0
+    a = float(_check_unit("alpha", alpha))
+    opacity = [[lo, 0.0], [hi, a]]
+    if colormap is not None:
+        return colormap_tf(colormap, (lo, hi), opacity)
+    rgb = _color3("color", color)
+    return color_opacity_tf([[lo, *rgb]], opacity)
+
+
 def from_json(obj: dict) -> TransferFunction:
     """A TF from its JSON form (see the module docstring)."""
+    kinds = "'linear', 'window', 'levoy', 'color_opacity', 'colormap', 'window_level'"
     if not isinstance(obj, dict) or "type" not in obj:
-        raise OptionError("transfer function JSON must be an object with a 'type' of 'linear' or 'window'")
+        raise OptionError(f"transfer function JSON must be an object with a 'type' of {kinds}")
     kind = obj["type"]
     try:
+        if kind == "color_opacity":
+            return color_opacity_tf(obj["color"], obj["opacity"])
+        if kind == "colormap":
+            kw = {"samples": obj["samples"]} if "samples" in obj else {}
+            return colormap_tf(obj["colormap"], obj["range"], obj["opacity"], **kw)
+        if kind == "window_level":
+            kw = {k: obj[k] for k in ("alpha", "color", "colormap") if k in obj}
+            return window_level_tf(obj["window"], obj["level"], **kw)
         if kind == "linear":
             return LinearTF(obj["points"])
         if kind == "window":
@@ -287,9 +397,7 @@ def from_json(obj: dict) -> TransferFunction:
             return LevoyTF(obj["iso"], **kw)
     except KeyError as exc:
         raise OptionError(f"transfer function JSON of type {kind!r} lacks the key {exc}") from None
-    raise OptionError(
-        f"transfer function 'type' must be one of 'linear', 'window', 'levoy' (got {kind!r})"
-    )
+    raise OptionError(f"transfer function 'type' must be one of {kinds} (got {kind!r})")
 
 
 def load(path: str) -> TransferFunction:
