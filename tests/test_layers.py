@@ -21,7 +21,7 @@ LAYERS = [
     ("rcq.march",),
     ("rcq.renderer",),
     ("rcq.plugins",),
-    ("rcq.analysis",),
+    ("rcq.analysis", "rcq.scan"),
     ("rcq.cli",),
 ]
 

@@ -90,3 +90,41 @@ def write_png(path: str, img, *, exposure: float = 0.0, already_8bit: bool = Fal
     arr = np.asarray(img) if already_8bit else srgb8(img, exposure)
     with atomic_path(path, ".png") as tmp:
         mpimg.imsave(tmp, arr, format="png")
+
+
+IMAGE_EXTENSIONS = (".exr", ".png", ".jpg", ".jpeg")
+
+
+def write_image(path: str, img, *, alpha: bool = False, exposure: float = 0.0) -> None:
+    """Write ``img`` (H, W, 3 or 4: RGB and the opacity AOV) by the extension of ``path``.
+
+    ``.exr``: float32, every channel. ``.png``: sRGB, 8 bits; with
+    ``alpha``, an alpha channel from the fourth channel (the volume's opacity
+    1 - T) and the colour un-premultiplied by it (rendered over a black
+    background the colour is premultiplied). ``.jpg``: sRGB, no alpha.
+    """
+    arr = _as_image(img)
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in IMAGE_EXTENSIONS:
+        raise RcqError(f"output {path!r}: the extension must be one of {', '.join(IMAGE_EXTENSIONS)}")
+    if ext == ".exr":
+        write_exr(path, arr)
+        return
+    if alpha and ext != ".png":
+        raise RcqError(f"output {path!r}: an alpha channel needs a .png (JPEG has none)")
+    rgb = arr[..., :3]
+    if alpha:
+        if arr.shape[2] != 4:
+            raise RcqError("an alpha channel needs the opacity AOV (a fourth channel) in the image")
+        a = np.clip(arr[..., 3:4], 0.0, 1.0)
+        rgb = np.where(a > 0, rgb / np.maximum(a, 1e-12), 0.0)
+        out = np.concatenate([srgb8(rgb, exposure), np.round(a * 255.0).astype(np.uint8)], axis=2)
+    else:
+        out = srgb8(rgb, exposure)
+    if ext == ".png":
+        write_png(path, out, already_8bit=True)
+        return
+    import matplotlib.image as mpimg
+
+    with atomic_path(path, ext) as tmp:
+        mpimg.imsave(tmp, out, format="jpeg", pil_kwargs={"quality": 92})

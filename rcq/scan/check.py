@@ -1,0 +1,104 @@
+"""Warnings that save the user's hour: a transfer function that cannot show the data.
+
+:func:`tf_warnings` compares the data's values with where the TF has
+opacity, on the voxels themselves (a strided subset of at most about four
+million for large grids), and says, with the data's range and the TF's:
+
+* no voxel falls where the TF has opacity: the image is empty;
+* every voxel on the grid's faces is nearly opaque (opacity per voxel
+  length >= :data:`OPAQUE`): each ray stops at the first voxel it meets and
+  the image is the box's surface;
+* almost no voxel (under 1 %) lies between the TF's first and last control
+  points: the TF was likely written for other units (a TF for data scaled
+  to [0, 1] on Hounsfield units), and its end values hold everywhere else.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rcq.optics import transfer
+
+OPAQUE = 0.9
+MAX_VOXELS = 1 << 22
+
+
+def _sample(data: np.ndarray) -> np.ndarray:
+    step = 1
+    while data.size / step**3 > MAX_VOXELS:
+        step += 1
+    return data[::step, ::step, ::step]
+
+
+def _faces(data: np.ndarray) -> np.ndarray:
+    return np.concatenate([data[0].ravel(), data[-1].ravel(), data[:, 0].ravel(), data[:, -1].ravel(),
+                           data[:, :, 0].ravel(), data[:, :, -1].ravel()])
+
+
+def _tf_span(tf) -> tuple[float, float]:
+    if isinstance(tf, transfer.LinearTF):
+        return float(tf.points[0, 0]), float(tf.points[-1, 0])
+    return float(tf.lo), float(tf.hi)
+
+
+def _opaque_span(tf) -> str:
+    if isinstance(tf, transfer.WindowTF):
+        return f"[{tf.lo:g}, {tf.hi:g}]" if tf.alpha > 0 else "nowhere"
+    x, a = tf.points[:, 0], tf.points[:, 4]
+    if not np.any(a > 0):
+        return "nowhere"
+    parts = []
+    if a[0] > 0:
+        parts.append(f"below {x[0]:g}")
+    nz = np.nonzero(a > 0)[0]
+    lo_i, hi_i = max(nz[0] - 1, 0), min(nz[-1] + 1, len(x) - 1)
+    parts.append(f"({x[lo_i]:g}, {x[hi_i]:g})" if lo_i != hi_i else f"at {x[lo_i]:g}")
+    if a[-1] > 0:
+        parts.append(f"above {x[-1]:g} (opacity {a[-1]:g})")
+    return ", ".join(parts)
+
+
+def tf_warnings(data: np.ndarray, tf) -> list[str]:
+    """Warnings (empty when the TF and the data fit) for a (Z, Y, X) grid and a 1D TF."""
+    if tf is None or not isinstance(tf, (transfer.LinearTF, transfer.WindowTF)):
+        return []  # physical mode, or a 2D TF (opacity depends on gradients too)
+    data = np.asarray(data)
+    lo, hi = float(np.min(data)), float(np.max(data))
+    sub = _sample(data).astype(np.float64)
+    _, alpha = tf.eval_ref(sub)
+    x0, x1 = _tf_span(tf)
+    where = f"the data spans [{lo:g}, {hi:g}]; the TF's points span [{x0:g}, {x1:g}] and it has opacity " \
+            f"{_opaque_span(tf)}"
+    out = []
+    if not np.any(alpha > 0):
+        out.append(f"no voxel falls where the transfer function has opacity: the image will be empty ({where})")
+    else:
+        _, a_faces = tf.eval_ref(_faces(data).astype(np.float64))
+        if float(a_faces.min()) >= OPAQUE:
+            out.append(f"every voxel on the grid's faces has opacity >= {OPAQUE:g} per voxel: rays stop at the "
+                       f"first voxel and the image shows the box's surface ({where})")
+    inside = float(np.mean((sub >= x0) & (sub <= x1)))
+    if inside < 0.01 and x1 > x0:
+        out.append(f"only {100 * inside:.2g}% of the voxels lie between the TF's first and last points; the TF "
+                   f"may be written for other units (its end values hold beyond them) ({where})")
+    return out
+
+
+def scene_warnings(scene) -> list[str]:
+    """:func:`tf_warnings` for a loaded scene rendered by ``raycast`` (empty for other integrators)."""
+    import mitsuba as mi
+
+    from rcq.volume.grid import volume_shapes
+
+    options = getattr(scene.integrator(), "options", None)
+    tf = getattr(options, "tf", None)
+    shapes = volume_shapes(scene)
+    if tf is None or len(shapes) != 1:
+        return []
+    params = mi.traverse(shapes[0].interior_medium())
+    if "sigma_t.data" not in params:
+        return []
+    data = np.array(params["sigma_t.data"], dtype=np.float32)
+    if data.ndim != 4 or data.shape[3] != 1:
+        return []
+    return tf_warnings(data[..., 0], tf)  # a TF classifies the grid's values (the medium's scale is physical)

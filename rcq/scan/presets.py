@@ -1,0 +1,145 @@
+"""Transfer-function presets for scans: named (``ct-bone``, ...) or JSON files.
+
+A preset is a JSON object::
+
+    {"name": "ct-bone", "description": "...", "source": "where the numbers come from",
+     "units": "data" | "percentile",
+     "tf": {<a transfer function's JSON form, rcq.optics.transfer>},
+     "shading": {"shading": "phong", "ambient": 0.1, ...}}   (optional)
+
+``units: "data"``: the TF's values are data values (Hounsfield units for CT).
+``units: "percentile"``: they are percentiles (0 to 100) of the scan's voxels
+*above its minimum* (so that the background of a masked MR, or the padding
+of a CT, does not fill the low percentiles), resolved against each scan by
+:func:`resolve`.
+
+The bundled presets live in ``rcq/scan/presets/*.json``, each with its
+source: CT bone, soft tissue, lung and angiography and MR default and T2
+brain are 3D Slicer's published presets (``presets.xml`` of its
+VolumeRendering module); ``mr-t1-brain`` and ``mr-generic`` are rcq's own,
+data-relative. ``auto`` picks ``ct-bone`` for data that looks like CT in
+Hounsfield units (a minimum from -3100 to -900, air or the scanner's
+padding, and a maximum up to 4000) and ``mr-generic`` otherwise.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+from dataclasses import dataclass, field
+from importlib import resources
+
+import numpy as np
+
+from rcq.errors import OptionError
+from rcq.optics import transfer
+
+SHADING_KEYS = ("shading", "ambient", "diffuse", "specular", "shininess")
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    tf: dict = field(repr=False)  # the TF's JSON form (values in ``units``)
+    units: str = "data"
+    shading: dict = field(default_factory=dict)
+    description: str = ""
+    source: str = ""
+
+
+def names() -> list[str]:
+    """The bundled presets' names, and ``auto``."""
+    folder = resources.files(__name__.rsplit(".", 1)[0]).joinpath("presets")
+    return sorted(e.name[:-5] for e in folder.iterdir() if e.name.endswith(".json")) + ["auto"]
+
+
+def from_json(obj: dict, where: str = "preset") -> Preset:
+    """A preset from its JSON object; a bare TF object (with a ``type``) is a preset in data units."""
+    if not isinstance(obj, dict):
+        raise OptionError(f"{where}: a preset must be a JSON object")
+    if "type" in obj and "tf" not in obj:
+        obj = {"name": where, "tf": obj, "units": obj.get("units", "data")}
+        obj["tf"] = {k: v for k, v in obj["tf"].items() if k != "units"}
+    if "tf" not in obj:
+        raise OptionError(f"{where}: a preset needs a 'tf' (a transfer function's JSON form)")
+    units = obj.get("units", "data")
+    if units not in ("data", "percentile"):
+        raise OptionError(f"{where}: 'units' must be 'data' or 'percentile' (got {units!r})")
+    shading = obj.get("shading", {})
+    bad = sorted(set(shading) - set(SHADING_KEYS))
+    if bad:
+        raise OptionError(f"{where}: unknown shading key(s) {bad}; allowed: {', '.join(SHADING_KEYS)}")
+    preset = Preset(name=obj.get("name", where), tf=obj["tf"], units=units, shading=dict(shading),
+                    description=obj.get("description", ""), source=obj.get("source", ""))
+    if units == "data":
+        transfer.from_json(preset.tf)  # validate now, with the file's name in the error
+    elif preset.tf.get("type") not in ("linear", "color_opacity", "colormap"):
+        raise OptionError(f"{where}: percentile units work with TFs of type 'linear', 'color_opacity' or "
+                          f"'colormap' (got {preset.tf.get('type')!r})")
+    return preset
+
+
+def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
+    """A bundled preset by name (``auto`` needs ``data``), or a preset or TF from a JSON file."""
+    if name_or_path == "auto":
+        if data is None:
+            raise OptionError("preset 'auto' picks a preset from the data; no data given")
+        lo, hi = float(np.min(data)), float(np.max(data))
+        name_or_path = "ct-bone" if -3100 <= lo <= -900 and hi <= 4000 else "mr-generic"
+    if name_or_path.endswith(".json") or os.sep in name_or_path:
+        if not os.path.isfile(name_or_path):
+            raise OptionError(f"preset file {name_or_path!r} does not exist")
+        try:
+            with open(name_or_path) as fh:
+                obj = json.load(fh)
+        except json.JSONDecodeError as exc:
+            raise OptionError(f"preset file {name_or_path!r} is not valid JSON: {exc}") from None
+        return from_json(obj, where=name_or_path)
+    if name_or_path not in names():
+        raise OptionError(f"'preset' must be one of {', '.join(names())} or a .json file (got {name_or_path!r})")
+    text = resources.files(__name__.rsplit(".", 1)[0]).joinpath("presets", f"{name_or_path}.json").read_text()
+    return from_json(json.loads(text), where=name_or_path)
+
+
+def _percentiles(data: np.ndarray, ps) -> np.ndarray:
+    """Percentiles of the voxels above the minimum, nudged to be strictly increasing where ps are."""
+    flat = np.asarray(data, dtype=np.float64).ravel()
+    lo = flat.min()
+    fg = flat[flat > lo]
+    if fg.size == 0:  # a constant volume
+        fg = flat
+    ps = np.asarray(ps, dtype=np.float64)
+    if np.any(ps < 0) or np.any(ps > 100):
+        raise OptionError(f"preset: percentiles must lie in [0, 100] (got {ps.tolist()})")
+    vals = np.percentile(fg, ps)
+    span = max(float(fg.max() - fg.min()), 1.0)
+    for i in range(1, len(vals)):  # equal percentiles (few distinct values): keep the order
+        if ps[i] > ps[i - 1] and vals[i] <= vals[i - 1]:
+            vals[i] = np.nextafter(np.float32(vals[i - 1] + 1e-6 * span), np.float32(np.inf))
+    return vals
+
+
+def resolve(preset: Preset, data: np.ndarray) -> tuple[transfer.TransferFunction, dict]:
+    """The preset's TF in the data's units, and a record of how it was made (for the scene's comment)."""
+    tf = copy.deepcopy(preset.tf)
+    info = {"preset": preset.name, "units": preset.units, "source": preset.source}
+    if preset.units == "percentile":
+        kind = tf["type"]
+        if kind == "colormap":
+            # one call, so that percentiles of the range and of the opacity curve stay consistent
+            allp = [float(p) for p in tf["range"]] + [float(r[0]) for r in tf["opacity"]]
+            order = np.argsort(allp, kind="stable")
+            vals = np.empty(len(allp))
+            vals[order] = _percentiles(data, np.array(allp)[order])
+            tf["range"] = vals[:2].tolist()
+            for r, v in zip(tf["opacity"], vals[2:], strict=True):
+                r[0] = float(v)
+        else:
+            keys = ["points"] if kind == "linear" else ["color", "opacity"]
+            for key in keys:
+                ps = [float(r[0]) for r in tf[key]]
+                for r, v in zip(tf[key], _percentiles(data, ps), strict=True):
+                    r[0] = float(v)
+        info["resolved"] = tf
+    return transfer.from_json(tf), info

@@ -1,0 +1,159 @@
+"""From a scan to an image, a scene file or a turntable.
+
+:func:`prepare` reads the scan, resolves the preset against its data,
+warns when the TF cannot show it (:mod:`rcq.scan.check`) and returns what
+:func:`rcq.scan.scene.write_scene` needs. :func:`render_scan` builds the
+scene in a temporary folder, renders it and writes the image (by the
+output's extension); :func:`render_orbit` renders N views around the
+volume, changing only the camera's ``to_world`` between frames (an opaque
+parameter of the compiled kernel, so the kernel is traced once), and writes
+them as an MP4 or a GIF with imageio (ffmpeg for MP4, from the
+imageio-ffmpeg wheel).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rcq.errors import OptionError
+from rcq.io.readers import Scan, read_scan
+from rcq.scan import presets
+from rcq.scan.check import tf_warnings
+from rcq.scan.scene import SceneSettings, write_scene
+from rcq.scan.views import camera, distance, view_angles
+
+MOVIE_EXTENSIONS = (".mp4", ".gif")
+
+
+@dataclass
+class Prepared:
+    scan: Scan
+    tf: object
+    settings: SceneSettings
+    info: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+
+    def comment(self) -> str:
+        lo, hi = self.scan.value_range()
+        lines = [f"made by rcq from {self.scan.source} ({self.scan.format}, {self.scan.data.dtype}, values "
+                 f"{lo:g} to {hi:g})", f"preset {self.info.get('preset')}: {self.info.get('source', '')}"]
+        if self.info.get("units") == "percentile":
+            lines.append("its values were percentiles of the voxels above the minimum, resolved for this scan")
+        return "\n     ".join(lines)
+
+
+def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: float | None = None,
+            elevation: float | None = None, res: int = 384, spp: int = 1, samples_per_voxel: float = 1.0,
+            background=(0.0, 0.0, 0.0), reader: dict | None = None, warn=warnings.warn) -> Prepared:
+    """Read ``scan`` (a path or a :class:`~rcq.io.readers.Scan`), resolve ``preset`` against its data, check."""
+    if not isinstance(scan, Scan):
+        scan = read_scan(scan, **(reader or {}))
+    p = presets.load(preset, scan.data)
+    tf, info = presets.resolve(p, scan.data)
+    az, el = view_angles(view, azimuth, elevation)
+    if res <= 0 or spp <= 0:
+        raise OptionError(f"'res' and 'spp' must be positive (got {res}, {spp})")
+    settings = SceneSettings(azimuth=az, elevation=el, res=res, spp=spp, samples_per_voxel=samples_per_voxel,
+                             background=tuple(background), shading=dict(p.shading),
+                             light=1.0 if p.shading.get("shading", "none") != "none" else 0.0)
+    found = tf_warnings(scan.data, tf)
+    for w in found:
+        warn(f"preset {p.name}: {w}")
+    return Prepared(scan, tf, settings, info, found)
+
+
+def write(prep: Prepared, xml_path: str) -> str:
+    """Write the scene (XML and data beside it); returns the XML's path."""
+    write_scene(prep.scan, xml_path, prep.tf, prep.settings, prep.comment())
+    return xml_path
+
+
+def _load(xml_path: str):
+    from rcq.io.scene import load_scene
+
+    return load_scene(xml_path)
+
+
+def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False) -> np.ndarray:
+    """Render the prepared scan; write the image to ``out`` by its extension when given."""
+    from rcq.io.images import write_image
+    from rcq.io.scene import render
+
+    with tempfile.TemporaryDirectory(prefix="rcq-scan-") as tmp:
+        scene = _load(write(prep, os.path.join(tmp, "scene.xml")))
+        img = render(scene, spp=prep.settings.spp)
+    if out:
+        write_image(out, img, alpha=alpha)
+    return img
+
+
+def orbit_angles(n: int, azimuth: float = 0.0) -> list[float]:
+    if not (isinstance(n, int) and n >= 1):
+        raise OptionError(f"'orbit' must be a positive number of frames (got {n!r})")
+    return [azimuth + 360.0 * k / n for k in range(n)]
+
+
+def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=None) -> dict:
+    """Render ``n`` views around the volume (azimuth steps of 360/n) into ``out`` (.mp4 or .gif).
+
+    Returns timings: ``seconds`` per frame (the first includes tracing and
+    compiling the kernel; later ones reuse it).
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.io.images import srgb8
+    from rcq.io.scene import render
+
+    ext = os.path.splitext(out)[1].lower()
+    if ext not in MOVIE_EXTENSIONS:
+        raise OptionError(f"--orbit writes a movie: the output must end in {' or '.join(MOVIE_EXTENSIONS)} "
+                          f"(got {out!r})")
+    s = prep.settings
+    frames, seconds = [], []
+    with tempfile.TemporaryDirectory(prefix="rcq-orbit-") as tmp:
+        scene = _load(write(prep, os.path.join(tmp, "scene.xml")))
+        params = mi.traverse(scene)
+        key = "camera.to_world"
+        angles = orbit_angles(n, s.azimuth)
+        corners = prep.scan.corners()
+        dist = max(distance(corners, az, s.elevation, s.fov) for az in angles)  # no zooming during the turn
+        for k, az in enumerate(angles):
+            origin, target, up = camera(corners, az, s.elevation, s.fov, dist)
+            params[key] = mi.ScalarTransform4f().look_at(origin=origin.tolist(), target=target.tolist(),
+                                                         up=up.tolist())
+            params.update()
+            t0 = time.perf_counter()
+            img = render(scene, spp=s.spp)
+            dr.sync_thread()
+            seconds.append(time.perf_counter() - t0)
+            frames.append(srgb8(img[..., :3]))
+            if progress:
+                progress(f"frame {k + 1}/{n}: azimuth {az:g} in {seconds[-1]:.2f} s")
+    write_movie(out, frames, fps)
+    return {"frames": n, "seconds": seconds, "output": out}
+
+
+def write_movie(path: str, frames: list, fps: int = 24) -> None:
+    """Write uint8 (H, W, 3) frames as an MP4 (H.264 through imageio-ffmpeg) or a looping GIF."""
+    import imageio.v3 as iio
+
+    from rcq.io.images import atomic_path
+
+    ext = os.path.splitext(path)[1].lower()
+    stack = np.stack(frames)
+    with atomic_path(path, ext) as tmp:
+        if ext == ".gif":
+            iio.imwrite(tmp, stack, extension=".gif", duration=1000.0 / fps, loop=0)
+        else:
+            h, w = stack.shape[1:3]
+            if h % 2 or w % 2:  # yuv420p needs even sizes
+                stack = np.pad(stack, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+            iio.imwrite(tmp, stack, extension=".mp4", plugin="FFMPEG", fps=fps, codec="libx264",
+                        macro_block_size=1)

@@ -1,0 +1,160 @@
+"""A Mitsuba scene around a scan: the volume in millimetres, a camera framing it, a light.
+
+:func:`write_scene` writes ``scene.xml`` and the data beside it
+(``data/<name>.vol``, float32 in the scan's own units), for the user to edit
+and render with ``rcq render scene.xml`` (or Mitsuba's ``volpath``, in
+physical mode). The grid's ``to_world`` is the scan's
+(:attr:`rcq.io.readers.Scan.to_world`, RAS+ mm), so the anatomy is the right
+way up and the right size; the cube that holds the medium has the same
+placement.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from xml.sax.saxutils import escape, quoteattr
+
+import numpy as np
+
+from rcq.io.readers import Scan
+from rcq.io.volfile import write_vol
+from rcq.optics import transfer
+from rcq.scan.views import camera
+
+#: [-1, 1]^3 (Mitsuba's cube) -> [0, 1]^3 (the grid's unit cube)
+CUBE_TO_UNIT = np.array([[0.5, 0, 0, 0.5], [0, 0.5, 0, 0.5], [0, 0, 0.5, 0.5], [0, 0, 0, 1.0]])
+
+
+@dataclass
+class SceneSettings:
+    """What the scene around a scan holds besides the scan and its TF."""
+
+    azimuth: float = 0.0
+    elevation: float = 0.0
+    res: int = 384
+    width: int | None = None  # default: res
+    spp: int = 1
+    fov: float = 30.0
+    samples_per_voxel: float = 1.0
+    background: tuple = (0.0, 0.0, 0.0)
+    light: float = 1.0  # irradiance of the directional light (0: none)
+    shading: dict = field(default_factory=dict)  # raycast's shading options
+    opacity_aov: bool = True
+
+
+def _matrix(m: np.ndarray) -> str:
+    return " ".join(f"{v:.9g}" for v in np.asarray(m, dtype=np.float64).ravel())
+
+
+def _vec(v) -> str:
+    return ", ".join(f"{x:.9g}" for x in v)
+
+
+def tf_points(tf: transfer.LinearTF) -> str:
+    return ";\n                ".join(" ".join(f"{x:.9g}" for x in row) for row in tf.points)
+
+
+def light_direction(origin, target, up) -> np.ndarray:
+    """A key light from the camera's side, a little above it: the direction light travels."""
+    view = np.asarray(target, dtype=np.float64) - np.asarray(origin, dtype=np.float64)
+    view /= np.linalg.norm(view)
+    d = view - 0.5 * np.asarray(up, dtype=np.float64)
+    return d / np.linalg.norm(d)
+
+
+def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings: SceneSettings,
+              comment: str = "") -> str:
+    """The scene's XML text; ``vol_file`` as it should appear (relative to the XML's folder)."""
+    s = settings
+    origin, target, up = camera(scan.corners(), s.azimuth, s.elevation, s.fov)
+    to_world = scan.to_world
+    cube = to_world @ CUBE_TO_UNIT
+    if isinstance(tf, transfer.LinearTF):
+        tf_xml = (f'<string name="tf" value="linear"/>\n        <string name="tf_points" value="'
+                  f'{tf_points(tf)}"/>')
+    elif isinstance(tf, transfer.WindowTF):
+        tf_xml = (f'<string name="tf" value="window"/>\n        <float name="tf_lo" value="{tf.lo:.9g}"/>\n'
+                  f'        <float name="tf_hi" value="{tf.hi:.9g}"/>\n'
+                  f'        <rgb name="tf_color" value="{_vec(tf.color)}"/>\n'
+                  f'        <float name="tf_alpha" value="{tf.alpha:.9g}"/>')
+    else:
+        raise TypeError(f"scene_xml: transfer function {type(tf).__name__} has no XML form here")
+    shade = ""
+    for k, v in s.shading.items():
+        kind = "string" if k == "shading" else "float"
+        shade += f'\n        <{kind} name="{k}" value="{v}"/>'
+    light = ""
+    if s.light > 0:
+        light = (f'\n    <emitter type="directional">\n        <vector name="direction" '
+                 f'value="{_vec(light_direction(origin, target, up))}"/>\n'
+                 f'        <rgb name="irradiance" value="{s.light:g}"/>\n    </emitter>')
+    width = s.width or s.res
+    note = f"<!-- {escape(comment).replace('--', '- -')} -->\n" if comment else ""
+    return f"""{note}<scene version="3.0.0">
+    <default name="spp" value="{s.spp}"/>
+    <default name="res" value="{s.res}"/>
+    <default name="width" value="{width}"/>
+    <default name="f" value="{s.samples_per_voxel:g}"/>
+
+    <integrator type="raycast">
+        <float name="samples_per_voxel" value="$f"/>
+        {tf_xml}{shade}
+        <boolean name="opacity_aov" value="{str(s.opacity_aov).lower()}"/>
+    </integrator>
+
+    <!-- world units are millimetres, RAS+ (x right, y anterior, z superior) -->
+    <sensor type="perspective" id="camera">
+        <float name="fov" value="{s.fov:g}"/>
+        <transform name="to_world">
+            <lookat origin="{_vec(origin)}" target="{_vec(target)}" up="{_vec(up)}"/>
+        </transform>
+        <sampler type="independent">
+            <integer name="sample_count" value="$spp"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$width"/>
+            <integer name="height" value="$res"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+
+    <emitter type="constant">
+        <rgb name="radiance" value="{_vec(s.background)}"/>
+    </emitter>{light}
+
+    <!-- the scan: {scan.shape_xyz[0]} x {scan.shape_xyz[1]} x {scan.shape_xyz[2]} voxels of \
+{_vec(scan.spacing)} mm; its box in RAS mm is the unit cube mapped by the grid's to_world -->
+    <shape type="cube" id="scan">
+        <bsdf type="null"/>
+        <transform name="to_world">
+            <matrix value="{_matrix(cube)}"/>
+        </transform>
+        <medium type="heterogeneous" name="interior">
+            <float name="albedo" value="0"/>
+            <volume type="gridvolume" name="sigma_t">
+                <string name="filename" value={quoteattr(vol_file)}/>
+                <transform name="to_world">
+                    <matrix value="{_matrix(to_world)}"/>
+                </transform>
+            </volume>
+        </medium>
+    </shape>
+</scene>
+"""
+
+
+def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: SceneSettings,
+                comment: str = "") -> str:
+    """Write ``path`` (XML) and its data ``data/<stem>.vol`` beside it; returns the .vol's path."""
+    folder = os.path.dirname(os.path.abspath(path))
+    stem = os.path.splitext(os.path.basename(path))[0]
+    os.makedirs(os.path.join(folder, "data"), exist_ok=True)
+    vol = os.path.join(folder, "data", f"{stem}.vol")
+    write_vol(vol, scan.data.astype(np.float32))
+    text = scene_xml(scan, f"data/{stem}.vol", tf, settings, comment)
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+    return vol
