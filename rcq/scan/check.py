@@ -9,8 +9,9 @@ million for large grids), and says, with the data's range and the TF's:
   length >= :data:`OPAQUE`): each ray stops at the first voxel it meets and
   the image is the box's surface;
 * almost no voxel (under 1 %) lies between the TF's first and last control
-  points: the TF was likely written for other units (a TF for data scaled
-  to [0, 1] on Hounsfield units), and its end values hold everywhere else.
+  points, which span under 5 % of the data's range: the TF was likely
+  written for other units (a TF for data scaled to [0, 1] on Hounsfield
+  units), and its end values hold everywhere else.
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ def tf_warnings(data: np.ndarray, tf) -> list[str]:
             out.append(f"every voxel on the grid's faces has opacity >= {OPAQUE:g} per voxel: rays stop at the "
                        f"first voxel and the image shows the box's surface ({where})")
     inside = float(np.mean((sub >= x0) & (sub <= x1)))
-    if inside < 0.01 and x1 > x0:
+    if inside < 0.01 and 0 < x1 - x0 < 0.05 * (hi - lo):
         out.append(f"only {100 * inside:.2g}% of the voxels lie between the TF's first and last points; the TF "
                    f"may be written for other units (its end values hold beyond them) ({where})")
     return out
