@@ -316,13 +316,33 @@ def color_opacity_tf(color, opacity) -> LinearTF:
     return LinearTF(np.column_stack([xs, *rgb, np.interp(xs, o[:, 0], o[:, 1])]))
 
 
-def colormap_tf(colormap: str, range, opacity, samples: int = 17) -> LinearTF:
+def _colormap_knots(cmap, tolerance: float, max_knots: int) -> np.ndarray:
+    """Positions t in [0, 1] where a piecewise-linear curve through the map is within ``tolerance``
+    of it everywhere (checked on the map's own table), greedily inserting the worst point."""
+    n = max(int(getattr(cmap, "N", 256)), 2)
+    t = np.linspace(0.0, 1.0, 4 * n + 1)
+    ref = np.asarray(cmap(t), dtype=np.float64)[:, :3]
+    knots = [0, len(t) - 1]
+    while len(knots) < max_knots:
+        idx = np.array(sorted(knots))
+        approx = np.stack([np.interp(t, t[idx], ref[idx, j]) for j in range(3)], axis=-1)
+        err = np.abs(approx - ref).max(axis=1)
+        worst = int(np.argmax(err))
+        if err[worst] <= tolerance:
+            break
+        knots.append(worst)
+    return t[np.array(sorted(knots))]
+
+
+def colormap_tf(colormap: str, range, opacity, samples: int = 33, tolerance: float = 2 / 255) -> LinearTF:
     """A matplotlib colour map by name spread over ``range = (lo, hi)``, with an opacity curve.
 
-    The map is sampled at ``samples`` evenly spaced values of the range and
-    joined linearly (the kernel evaluates a piecewise-linear TF exactly, and
-    its cost grows with the number of points: 17 samples keep every listed
-    map within a few 8-bit levels of matplotlib's own).
+    The map is joined linearly between at most ``samples`` of its colours,
+    chosen where they bring the curve within ``tolerance`` of the map (the
+    kernel evaluates a piecewise-linear TF exactly, at a cost that grows with
+    its points): ``gray`` needs 2, ``bone`` 4, ``viridis`` 17 (within 2.6 of
+    255 of matplotlib's own lookup); maps with many kinks (``jet``,
+    ``inferno``) stop at ``samples`` with up to about 4.5 of 255.
 
     Args:
         colormap: a matplotlib colour map name (``gray``, ``bone``, ``viridis``, ...).
@@ -344,8 +364,8 @@ def colormap_tf(colormap: str, range, opacity, samples: int = 17) -> LinearTF:
         raise OptionError(f"transfer function: colour map 'range' needs finite lo < hi (got {range!r})")
     if not (isinstance(samples, int) and 2 <= samples <= 256):
         raise OptionError(f"transfer function: 'samples' must be an integer from 2 to 256 (got {samples!r})")
-    t = np.linspace(0.0, 1.0, samples)
-    rgb = np.asarray(cmap(t), dtype=np.float64)[:, :3]
+    t = _colormap_knots(cmap, tolerance, samples)
+    rgb = np.clip(np.asarray(cmap(t), dtype=np.float64)[:, :3], 0.0, 1.0)
     return color_opacity_tf(np.column_stack([lo + t * (hi - lo), rgb]), opacity)
 
 
