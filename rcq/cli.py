@@ -1,4 +1,4 @@
-"""The ``rcq`` command line: ``rcq render|sweep|compare|precision|bits|study|scenes ...``.
+"""The ``rcq`` command line: ``rcq render|scene|sweep|compare|precision|bits|study|scenes ...``.
 
 Exit status: 0 on success, 2 on an error, 1 when ``compare`` finds
 raycast and volpath disagree.
@@ -58,24 +58,109 @@ def _scene_file(arg: str) -> str:
     raise SceneError(f"scene file {arg!r} does not exist, and no bundled scene has that name ({bundled})")
 
 
+def _warn(line: str) -> None:
+    print(f"rcq: warning: {line}", file=sys.stderr)
+
+
+def _scan_options(args) -> dict:
+    """Keyword arguments of :func:`rcq.scan.prepare` from the scan flags of ``render`` and ``scene``."""
+    reader = {}
+    if args.spacing:
+        reader["spacing"] = _numbers("--spacing", args.spacing, (1, 3))
+    if args.shape:
+        reader["shape"] = [int(v) for v in _numbers("--shape", args.shape, (3,))]
+    if args.dtype:
+        reader["dtype"] = args.dtype
+    if args.byte_order:
+        reader["byte_order"] = args.byte_order
+    if args.offset:
+        reader["offset"] = args.offset
+    kw = {"preset": args.preset, "view": args.view, "azimuth": args.azimuth, "elevation": args.elevation,
+          "reader": reader, "warn": _warn, "background": _numbers("--background", args.background, (1, 3))}
+    if args.res is not None:
+        kw["res"] = args.res
+    if getattr(args, "spp", None):
+        kw["spp"] = args.spp
+    if args.samples_per_voxel is not None:
+        kw["samples_per_voxel"] = args.samples_per_voxel
+    return kw
+
+
+def _numbers(flag: str, text: str, counts) -> list[float]:
+    try:
+        vals = [float(v) for v in str(text).replace(",", " ").split()]
+    except ValueError:
+        raise SystemExit(f"rcq: error: {flag} expects numbers separated by commas (got {text!r})") from None
+    if len(vals) not in counts:
+        raise SystemExit(f"rcq: error: {flag} expects {' or '.join(map(str, counts))} numbers (got {text!r})")
+    return vals * 3 if len(vals) == 1 and 3 in counts else vals
+
+
+def _render_scan(args) -> int:
+    import rcq
+    from rcq import scan as rs
+
+    rcq.set_variant(args.variant)
+    prep = rs.prepare(args.scene, **_scan_options(args))
+    t0 = time.perf_counter()
+    if args.orbit:
+        res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps)
+        rest = res["seconds"][1:]
+        later = f", later frames {sum(rest) / len(rest):.3f} s each (kernel reused)" if rest else ""
+        print(f"rendered {args.orbit} views of {args.scene} in {time.perf_counter() - t0:.1f} s (first frame "
+              f"{res['seconds'][0]:.3f} s{later}) -> {args.output}")
+        return 0
+    img = rs.render_scan(prep, args.output, alpha=args.alpha)
+    h, w = img.shape[:2]
+    print(f"rendered {args.scene} ({prep.info['preset']}, azimuth {prep.settings.azimuth:g}, elevation "
+          f"{prep.settings.elevation:g}) at {w}x{h} in {time.perf_counter() - t0:.3f} s -> {args.output}")
+    return 0
+
+
 def cmd_render(args) -> int:
     import rcq
     from rcq.io import images as io
+    from rcq.io.readers import is_scan
     from rcq.io.scene import load_scene, render
 
+    if is_scan(args.scene):
+        return _render_scan(args)
+    if args.orbit:
+        raise SystemExit("rcq: error: --orbit turns around a scan file (e.g. scan.nii.gz); for an XML scene "
+                         "edit its camera")
     rcq.set_variant(args.variant)
     scene = load_scene(_scene_file(args.scene), **_defines(args.define))
+    from rcq.scan.check import scene_warnings
+
+    for line in scene_warnings(scene):
+        _warn(line)
     t0 = time.perf_counter()
     img = render(scene, spp=args.spp)
     seconds = time.perf_counter() - t0
     out = args.output
+    h, w = img.shape[:2]
     if not out.lower().endswith(".exr"):
-        raise SystemExit(f"rcq: error: -o must name an .exr file (got {out!r})")
+        io.write_image(out, img, alpha=args.alpha)  # by extension: .png, .jpg
+        print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}")
+        return 0
     io.write_exr(out, img)
     png = os.path.splitext(out)[0] + ".png"
     io.write_png(png, img)
-    h, w = img.shape[:2]
     print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")
+    return 0
+
+
+def cmd_scene(args) -> int:
+    from rcq import scan as rs
+
+    if not args.output.lower().endswith(".xml"):
+        raise SystemExit(f"rcq: error: -o must name an .xml file (got {args.output!r})")
+    prep = rs.prepare(args.scan, **_scan_options(args))
+    rs.write(prep, args.output)
+    vol = os.path.join(os.path.dirname(os.path.abspath(args.output)), "data",
+                       os.path.splitext(os.path.basename(args.output))[0] + ".vol")
+    print(f"wrote {args.output} and {vol} ({prep.info['preset']}); render it with rcq render {args.output} "
+          f"-o out.png")
     return 0
 
 
@@ -171,18 +256,58 @@ def cmd_scenes(args) -> int:
     return 0
 
 
+def _add_scan_flags(p) -> None:
+    """The flags of ``render`` (for a scan) and ``scene``: preset, view, image, reading raw data."""
+    from rcq.scan.views import VIEWS
+
+    g = p.add_argument_group("scans")
+    g.add_argument("--preset", default="auto",
+                   help="transfer-function preset: ct-bone, ct-soft-tissue, ct-lung, ct-angio (HU), mr-default, "
+                        "mr-t2-brain, mr-t1-brain, mr-generic, auto (CT-like data: ct-bone, else mr-generic), "
+                        "or a preset or TF .json file (default auto)")
+    g.add_argument("--view", default=None, choices=list(VIEWS), help="named view (default anterior)")
+    g.add_argument("--azimuth", type=float, default=None,
+                   help="degrees about the superior axis from anterior towards the patient's left")
+    g.add_argument("--elevation", type=float, default=None, help="degrees towards superior, -90 to 90")
+    g.add_argument("--res", type=int, default=None, help="image height and width in pixels (default 384)")
+    g.add_argument("--samples-per-voxel", type=float, default=None, help="ray-casting rate f (default 1)")
+    g.add_argument("--background", default="0", help="background radiance, one or three numbers (default 0)")
+    g.add_argument("--spacing", default=None, help="mm per voxel, one or three numbers (.npy, .vol, raw)")
+    g.add_argument("--shape", default=None, help="raw: X,Y,Z voxel counts (x fastest in the file)")
+    g.add_argument("--dtype", default=None, help="raw: NumPy dtype of a voxel (uint8, int16, float32, ...)")
+    g.add_argument("--byte-order", default=None, choices=("little", "big"), help="raw: byte order (default little)")
+    g.add_argument("--offset", type=int, default=0, help="raw: header bytes to skip (default 0)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rcq", description="Volume ray casting for Mitsuba 3 (rcq).")
     sub = ap.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("render", help="render a scene to EXR and PNG")
-    r.add_argument("scene", help="Mitsuba XML scene, or a bundled scene's name (demo, iso, ...: rcq scenes)")
-    r.add_argument("-o", "--output", required=True, help="output .exr (a .png is written beside it)")
+    r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")
+    r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes), or a "
+                                 "scan: .nii, .nii.gz, .nrrd, .nhdr, .mha, .mhd, .npy, .vol, a DICOM folder, "
+                                 "or raw voxels (with --shape and --dtype)")
+    r.add_argument("-o", "--output", required=True,
+                   help="output by extension: .exr (for an XML scene a .png is written beside it), .png, .jpg; "
+                        "with --orbit .mp4 or .gif")
     r.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE",
                    help="fill the scene's <default name=...>, as Mitsuba's -D does")
     r.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
     r.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    r.add_argument("--alpha", action="store_true", help="PNG with an alpha channel from the volume's opacity")
+    _add_scan_flags(r)
+    r.add_argument("--orbit", type=int, default=0, metavar="N",
+                   help="scan only: render N views around the volume into the -o movie (.mp4 or .gif)")
+    r.add_argument("--fps", type=int, default=24, help="frames per second of an --orbit movie (default 24)")
     r.set_defaults(func=cmd_render)
+
+    sc = sub.add_parser("scene", help="write the Mitsuba scene around a scan (XML, its data in data/ beside it)")
+    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .nrrd, .nhdr, .mha, .mhd, .npy, .vol, a DICOM folder "
+                                 "or raw voxels (--shape, --dtype)")
+    sc.add_argument("-o", "--output", required=True, help="output .xml (the data goes to data/<name>.vol beside it)")
+    sc.add_argument("--spp", type=int, default=None, help="samples per pixel written into the scene (default 1)")
+    _add_scan_flags(sc)
+    sc.set_defaults(func=cmd_scene)
 
     w = sub.add_parser("sweep", help="render a grid of settings: images, differences, times, contact sheet")
     w.add_argument("scene", help="Mitsuba XML scene, or a bundled scene's name")

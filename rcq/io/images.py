@@ -121,10 +121,10 @@ def write_image(path: str, img, *, alpha: bool = False, exposure: float = 0.0) -
         out = np.concatenate([srgb8(rgb, exposure), np.round(a * 255.0).astype(np.uint8)], axis=2)
     else:
         out = srgb8(rgb, exposure)
-    if ext == ".png":
-        write_png(path, out, already_8bit=True)
-        return
-    import matplotlib.image as mpimg
+    from PIL import Image  # Pillow, a dependency of matplotlib: RGB or RGBA as given (imsave adds alpha)
 
     with atomic_path(path, ext) as tmp:
-        mpimg.imsave(tmp, out, format="jpeg", pil_kwargs={"quality": 92})
+        if ext == ".png":
+            Image.fromarray(out).save(tmp, format="PNG")
+        else:
+            Image.fromarray(out).save(tmp, format="JPEG", quality=92)

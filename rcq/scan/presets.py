@@ -114,9 +114,11 @@ def _percentiles(data: np.ndarray, ps) -> np.ndarray:
         raise OptionError(f"preset: percentiles must lie in [0, 100] (got {ps.tolist()})")
     vals = np.percentile(fg, ps)
     span = max(float(fg.max() - fg.min()), 1.0)
-    for i in range(1, len(vals)):  # equal percentiles (few distinct values): keep the order
-        if ps[i] > ps[i - 1] and vals[i] <= vals[i - 1]:
-            vals[i] = np.nextafter(np.float32(vals[i - 1] + 1e-6 * span), np.float32(np.inf))
+    for i in range(1, len(vals)):  # few distinct values make percentiles equal: keep them increasing
+        if ps[i] == ps[i - 1]:
+            vals[i] = vals[i - 1]
+        elif vals[i] <= vals[i - 1]:  # a step the kernel's float32 comparisons still see
+            vals[i] = float(np.nextafter(np.float32(vals[i - 1] + 1e-6 * span), np.float32(np.inf)))
     return vals
 
 

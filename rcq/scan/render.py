@@ -13,6 +13,7 @@ imageio-ffmpeg wheel).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import tempfile
 import time
@@ -102,8 +103,11 @@ def orbit_angles(n: int, azimuth: float = 0.0) -> list[float]:
 def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=None) -> dict:
     """Render ``n`` views around the volume (azimuth steps of 360/n) into ``out`` (.mp4 or .gif).
 
-    Returns timings: ``seconds`` per frame (the first includes tracing and
-    compiling the kernel; later ones reuse it).
+    Returns ``seconds`` per frame (the first includes tracing and compiling
+    the kernel; later ones reuse it) and the 8-bit sRGB frames (``images``).
+    The camera keeps one distance for the whole turn (the largest that
+    frames the box from every angle); the light stays fixed, from above and
+    a little in front (``settings.light_direction`` overrides it).
     """
     import drjit as dr
     import mitsuba as mi
@@ -115,7 +119,10 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     if ext not in MOVIE_EXTENSIONS:
         raise OptionError(f"--orbit writes a movie: the output must end in {' or '.join(MOVIE_EXTENSIONS)} "
                           f"(got {out!r})")
-    s = prep.settings
+    # The light stays put while the camera turns (moving it would trace a new kernel): from above, a
+    # little in front, so that every side is lit alike.
+    s = dataclasses.replace(prep.settings, light_direction=prep.settings.light_direction or (0.0, -0.3, -1.0))
+    prep = dataclasses.replace(prep, settings=s)
     frames, seconds = [], []
     with tempfile.TemporaryDirectory(prefix="rcq-orbit-") as tmp:
         scene = _load(write(prep, os.path.join(tmp, "scene.xml")))
@@ -137,7 +144,8 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             if progress:
                 progress(f"frame {k + 1}/{n}: azimuth {az:g} in {seconds[-1]:.2f} s")
     write_movie(out, frames, fps)
-    return {"frames": n, "seconds": seconds, "output": out}
+    return {"frames": n, "seconds": seconds, "output": out, "images": frames, "azimuths": angles,
+            "distance": dist}
 
 
 def write_movie(path: str, frames: list, fps: int = 24) -> None:

@@ -36,9 +36,11 @@ class SceneSettings:
     width: int | None = None  # default: res
     spp: int = 1
     fov: float = 30.0
+    distance: float | None = None  # camera to the box's centre, mm (default: the box fills the image)
     samples_per_voxel: float = 1.0
     background: tuple = (0.0, 0.0, 0.0)
     light: float = 1.0  # irradiance of the directional light (0: none)
+    light_direction: tuple | None = None  # the direction light travels (default: from the camera's side, above)
     shading: dict = field(default_factory=dict)  # raycast's shading options
     opacity_aov: bool = True
 
@@ -67,7 +69,7 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
               comment: str = "") -> str:
     """The scene's XML text; ``vol_file`` as it should appear (relative to the XML's folder)."""
     s = settings
-    origin, target, up = camera(scan.corners(), s.azimuth, s.elevation, s.fov)
+    origin, target, up = camera(scan.corners(), s.azimuth, s.elevation, s.fov, s.distance)
     to_world = scan.to_world
     cube = to_world @ CUBE_TO_UNIT
     if isinstance(tf, transfer.LinearTF):
@@ -87,7 +89,7 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
     light = ""
     if s.light > 0:
         light = (f'\n    <emitter type="directional">\n        <vector name="direction" '
-                 f'value="{_vec(light_direction(origin, target, up))}"/>\n'
+                 f'value="{_vec(s.light_direction or light_direction(origin, target, up))}"/>\n'
                  f'        <rgb name="irradiance" value="{s.light:g}"/>\n    </emitter>')
     width = s.width or s.res
     note = f"<!-- {escape(comment).replace('--', '- -')} -->\n" if comment else ""

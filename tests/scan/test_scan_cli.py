@@ -1,0 +1,130 @@
+"""From a scan to an image, a scene file and a turntable with one command each."""
+
+import os
+
+import drjit as dr
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+
+from rcq import cli
+from rcq.io import images
+from rcq.scan import prepare, render_orbit, render_scan
+from tests.scan.test_readers import ANATOMICAL
+
+
+def test_render_a_scan_to_png_jpg_and_png_with_alpha(tmp_path, capsys):
+    for name, extra in (("a.png", []), ("a.jpg", []), ("alpha.png", ["--alpha"])):
+        rc = cli.main(["render", ANATOMICAL, "-o", str(tmp_path / name), "--res", "24", "--preset", "mr-generic",
+                       "--view", "left", *extra])
+        assert rc == 0, capsys.readouterr().err
+    assert "mr-generic, azimuth 90" in capsys.readouterr().out
+    rgb = mpimg.imread(str(tmp_path / "a.png"))
+    assert rgb.shape == (24, 24, 3) and mpimg.imread(str(tmp_path / "a.jpg")).shape == (24, 24, 3)
+    rgba = mpimg.imread(str(tmp_path / "alpha.png"))
+    assert rgba.shape == (24, 24, 4)
+    # the alpha channel is the volume's opacity: the render's fourth channel, in 8 bits
+    img = render_scan(prepare(ANATOMICAL, preset="mr-generic", view="left", res=24))
+    np.testing.assert_allclose(rgba[..., 3], np.round(np.clip(img[..., 3], 0, 1) * 255) / 255, atol=1 / 255 + 1e-6)
+    assert 0 < rgba[..., 3].min() < rgba[..., 3].max() or rgba[..., 3].max() > 0.5
+
+
+def test_scene_file_renders_as_the_scan_does(tmp_path, capsys):
+    xml = tmp_path / "my" / "scene.xml"
+    rc = cli.main(["scene", ANATOMICAL, "-o", str(xml), "--res", "20", "--preset", "mr-t1-brain", "--azimuth", "30",
+                   "--elevation", "20"])
+    assert rc == 0, capsys.readouterr().err
+    assert (tmp_path / "my" / "data" / "scene.vol").is_file()
+    text = xml.read_text()
+    assert "mr-t1-brain" in text and "RAS" in text  # the preset and the frame are documented in the file
+    rc = cli.main(["render", str(xml), "-o", str(tmp_path / "x.exr")])
+    assert rc == 0, capsys.readouterr().err
+    got = images.read_exr(str(tmp_path / "x.exr"))
+    want = render_scan(prepare(ANATOMICAL, preset="mr-t1-brain", azimuth=30, elevation=20, res=20))
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert want[..., 3].max() > 0.1  # something is drawn
+
+
+def test_orbit_reuses_the_kernel_and_turns(tmp_path):
+    prep = prepare(ANATOMICAL, preset="mr-generic", res=24)
+    hashes = []
+
+    def frame_done(line):
+        hashes.append({k["hash"] for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT})
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # clear
+        res = render_orbit(prep, str(tmp_path / "turn.gif"), 4, progress=frame_done)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert len(hashes) == 4 and all(h <= hashes[0] for h in hashes[1:])  # no new kernel after the first frame
+    frames = res["images"]
+    assert np.abs(frames[0].astype(int) - frames[1]).mean() > 1  # the view turns
+    # frame 2 (azimuth 180) is the posterior view from the orbit's fixed distance, as rendered alone
+    assert res["azimuths"] == [0, 90, 180, 270]
+    alone = prepare(ANATOMICAL, preset="mr-generic", view="posterior", res=24)
+    alone.settings.distance = res["distance"]
+    alone.settings.light_direction = (0.0, -0.3, -1.0)  # the orbit's fixed light
+    want = images.srgb8(render_scan(alone)[..., :3])
+    assert np.abs(want.astype(int) - frames[2]).max() <= 1
+    import imageio.v3 as iio
+
+    movie = iio.imread(str(tmp_path / "turn.gif"))
+    assert movie.shape[0] == 4 and movie.shape[1:3] == (24, 24)
+
+
+def test_orbit_to_mp4_through_the_cli(tmp_path, capsys):
+    out = tmp_path / "turn.mp4"
+    rc = cli.main(["render", ANATOMICAL, "-o", str(out), "--orbit", "3", "--res", "23", "--preset", "mr-generic"])
+    assert rc == 0, capsys.readouterr().err
+    import imageio.v3 as iio
+
+    movie = iio.imread(str(out), plugin="FFMPEG")
+    assert movie.shape[0] == 3 and movie.shape[1:3] == (24, 24)  # padded to even sizes for H.264
+    assert "kernel reused" in capsys.readouterr().out
+
+
+def test_a_tf_for_other_units_warns_with_both_ranges(tmp_path, capsys):
+    # The MNI example's TF (for data scaled to [0, 1]) on scanner units: the issue's white block.
+    tf = tmp_path / "mni_tf.json"
+    tf.write_text('{"type": "linear", "points": [[0, 0, 0, 0, 0], [0.7, 1, 0.9, 0.8, 0.3], [1, 1, 1, 1, 0.9]]}')
+    rc = cli.main(["render", ANATOMICAL, "-o", str(tmp_path / "w.png"), "--res", "16", "--preset", str(tf)])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert "rcq: warning:" in err and "other units" in err and "the data spans [-610, 30393]" in err
+
+
+def test_xml_scene_with_a_mismatched_tf_warns(tmp_path, capsys):
+    xml = tmp_path / "s.xml"
+    assert cli.main(["scene", ANATOMICAL, "-o", str(xml), "--res", "16", "--preset", "mr-generic"]) == 0
+    text = xml.read_text()
+    start = text.index('<string name="tf_points" value="') + len('<string name="tf_points" value="')
+    end = text.index('"', start)
+    xml.write_text(text[:start] + "0 1 1 1 0; 0.5 1 1 1 0.5; 1 1 1 1 0" + text[end:])
+    capsys.readouterr()
+    assert cli.main(["render", str(xml), "-o", str(tmp_path / "s.png")]) == 0
+    assert "no voxel falls where the transfer function has opacity" in capsys.readouterr().err
+
+
+def test_scan_errors_are_one_line(tmp_path, capsys):
+    raw = tmp_path / "scan.raw"
+    raw.write_bytes(bytes(100))
+    assert cli.main(["render", str(raw), "-o", str(tmp_path / "r.png")]) == 2
+    assert "give its shape (X, Y, Z) and dtype" in capsys.readouterr().err
+    assert cli.main(["render", ANATOMICAL, "-o", str(tmp_path / "r.png"), "--preset", "nope"]) == 2
+    assert "'preset' must be one of" in capsys.readouterr().err
+    assert cli.main(["render", ANATOMICAL, "-o", str(tmp_path / "r.png"), "--orbit", "3"]) == 2
+    assert "must end in .mp4 or .gif" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "r.png")
+
+
+@pytest.mark.parametrize("shape", ["4,5,6"])
+def test_raw_through_the_cli(tmp_path, capsys, shape):
+    data = (np.arange(6 * 5 * 4) * 10).astype(">u2").reshape(6, 5, 4)  # (Z, Y, X), x fastest in the file
+    raw = tmp_path / "v.bin"
+    raw.write_bytes(data.tobytes())
+    rc = cli.main(["render", str(raw), "-o", str(tmp_path / "v.png"), "--shape", shape, "--dtype", "uint16",
+                   "--byte-order", "big", "--spacing", "1,1,2", "--res", "16", "--preset", "mr-generic"])
+    assert rc == 0, capsys.readouterr().err
+    assert mpimg.imread(str(tmp_path / "v.png")).max() > 0.1
