@@ -80,8 +80,9 @@ def tf_warnings(data: np.ndarray, tf) -> list[str]:
                        f"first voxel and the image shows the box's surface ({where})")
     inside = float(np.mean((sub >= x0) & (sub <= x1)))
     if inside < 0.01 and 0 < x1 - x0 < 0.05 * (hi - lo):
-        out.append(f"only {100 * inside:.2g}% of the voxels lie between the TF's first and last points; the TF "
-                   f"may be written for other units (its end values hold beyond them) ({where})")
+        share = "no voxel lies" if inside == 0 else f"only {100 * inside:.2g}% of the voxels lie"
+        out.append(f"{share} between the TF's first and last points; the TF may be written for other units "
+                   f"(its end values hold beyond them) ({where})")
     return out
 
 
