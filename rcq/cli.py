@@ -125,9 +125,13 @@ def cmd_render(args) -> int:
 
     if is_scan(args.scene):
         return _render_scan(args)
-    if args.orbit:
-        raise SystemExit("rcq: error: --orbit turns around a scan file (e.g. scan.nii.gz); for an XML scene "
-                         "edit its camera")
+    scan_only = [f for f, v in (("--orbit", args.orbit), ("--preset", args.preset != "auto"), ("--view", args.view),
+                                ("--azimuth", args.azimuth is not None), ("--elevation", args.elevation is not None),
+                                ("--res", args.res is not None), ("--spacing", args.spacing), ("--shape", args.shape))
+                 if v]
+    if scan_only:
+        raise SystemExit(f"rcq: error: {', '.join(scan_only)} apply to a scan file (e.g. scan.nii.gz); for an XML "
+                         "scene edit it or fill its <default>s with -D")
     rcq.set_variant(args.variant)
     scene = load_scene(_scene_file(args.scene), **_defines(args.define))
     from rcq.scan.check import scene_warnings

@@ -128,3 +128,36 @@ def test_raw_through_the_cli(tmp_path, capsys, shape):
                    "--byte-order", "big", "--spacing", "1,1,2", "--res", "16", "--preset", "mr-generic"])
     assert rc == 0, capsys.readouterr().err
     assert mpimg.imread(str(tmp_path / "v.png")).max() > 0.1
+
+
+def test_scan_flags_on_an_xml_scene_are_refused(tmp_path, capsys):
+    from tests.conftest import scene_path
+
+    with pytest.raises(SystemExit, match="--preset, --view apply to a scan file"):
+        cli.main(["render", scene_path("absorb.xml"), "-o", str(tmp_path / "a.png"), "--preset", "ct-bone",
+                  "--view", "left"])
+
+
+def _ct_phantom():
+    """A CT-like phantom in HU: air, a water cylinder (0 HU) with lung-like holes (-500 HU) and a bone
+    ring (1000 HU), 0.8 mm voxels."""
+    n = 40
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] + 0.5 - n / 2
+    r = np.hypot(x, y)
+    hu = np.full((n, n, n), -1000.0)
+    hu[r < 16] = 0.0
+    hu[(r > 12) & (r < 15)] = 1000.0
+    hu[np.hypot(x - 5, y) < 4] = -500.0
+    hu[np.abs(z) > 17] = -1000.0
+    from rcq.io.readers import Scan
+
+    return Scan(data=hu.astype(np.int16), spacing=(0.8, 0.8, 0.8), origin=(0, 0, 0), direction=np.eye(3))
+
+
+@pytest.mark.parametrize("preset", ["ct-bone", "ct-soft-tissue", "ct-lung", "ct-angio", "auto"])
+def test_ct_presets_show_a_hu_phantom_without_warnings(preset):
+    prep = prepare(_ct_phantom(), preset=preset, res=20, warn=lambda w: pytest.fail(w))
+    assert prep.warnings == []
+    if preset == "auto":
+        assert prep.info["preset"] == "ct-bone"
+    assert render_scan(prep)[..., 3].max() > 0.2
