@@ -87,21 +87,28 @@ def _scan_options(args) -> dict:
 
 
 def _numbers(flag: str, text: str, counts) -> list[float]:
+    from rcq.errors import OptionError
+
     try:
         vals = [float(v) for v in str(text).replace(",", " ").split()]
     except ValueError:
-        raise SystemExit(f"rcq: error: {flag} expects numbers separated by commas (got {text!r})") from None
+        raise OptionError(f"{flag} expects numbers separated by commas (got {text!r})") from None
     if len(vals) not in counts:
-        raise SystemExit(f"rcq: error: {flag} expects {' or '.join(map(str, counts))} numbers (got {text!r})")
+        raise OptionError(f"{flag} expects {' or '.join(map(str, counts))} numbers (got {text!r})")
     return vals * 3 if len(vals) == 1 and 3 in counts else vals
 
 
 def _render_scan(args) -> int:
     import rcq
     from rcq import scan as rs
+    from rcq.errors import OptionError
 
     rcq.set_variant(args.variant)
-    prep = rs.prepare(args.scene, **_scan_options(args))
+    opts = _scan_options(args)
+    if args.alpha and any(opts["background"]):
+        raise OptionError("--alpha needs a black --background (the colour is un-premultiplied by the "
+                         "opacity; a background seen through the volume would be counted as the volume's)")
+    prep = rs.prepare(args.scene, **opts)
     t0 = time.perf_counter()
     if args.orbit:
         res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps)
@@ -119,6 +126,7 @@ def _render_scan(args) -> int:
 
 def cmd_render(args) -> int:
     import rcq
+    from rcq.errors import OptionError
     from rcq.io import images as io
     from rcq.io.readers import is_scan
     from rcq.io.scene import load_scene, render
@@ -130,7 +138,7 @@ def cmd_render(args) -> int:
                                 ("--res", args.res is not None), ("--spacing", args.spacing), ("--shape", args.shape))
                  if v]
     if scan_only:
-        raise SystemExit(f"rcq: error: {', '.join(scan_only)} apply to a scan file (e.g. scan.nii.gz); for an XML "
+        raise OptionError(f"{', '.join(scan_only)} apply to a scan file (e.g. scan.nii.gz); for an XML "
                          "scene edit it or fill its <default>s with -D")
     rcq.set_variant(args.variant)
     scene = load_scene(_scene_file(args.scene), **_defines(args.define))
@@ -156,9 +164,10 @@ def cmd_render(args) -> int:
 
 def cmd_scene(args) -> int:
     from rcq import scan as rs
+    from rcq.errors import OptionError
 
     if not args.output.lower().endswith(".xml"):
-        raise SystemExit(f"rcq: error: -o must name an .xml file (got {args.output!r})")
+        raise OptionError(f"-o must name an .xml file (got {args.output!r})")
     prep = rs.prepare(args.scan, **_scan_options(args))
     rs.write(prep, args.output)
     vol = os.path.join(os.path.dirname(os.path.abspath(args.output)), "data",

@@ -133,9 +133,11 @@ def test_raw_through_the_cli(tmp_path, capsys, shape):
 def test_scan_flags_on_an_xml_scene_are_refused(tmp_path, capsys):
     from tests.conftest import scene_path
 
-    with pytest.raises(SystemExit, match="--preset, --view apply to a scan file"):
-        cli.main(["render", scene_path("absorb.xml"), "-o", str(tmp_path / "a.png"), "--preset", "ct-bone",
-                  "--view", "left"])
+    rc = cli.main(["render", scene_path("absorb.xml"), "-o", str(tmp_path / "a.png"), "--preset", "ct-bone",
+                   "--view", "left"])
+    assert rc == 2 and "rcq: error: --preset, --view apply to a scan file" in capsys.readouterr().err
+    rc = cli.main(["render", ANATOMICAL, "-o", str(tmp_path / "a.png"), "--alpha", "--background", "0.1"])
+    assert rc == 2 and "--alpha needs a black --background" in capsys.readouterr().err
 
 
 def _ct_phantom():
