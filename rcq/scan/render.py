@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+import rcq.scan.presets as presets
 from rcq.errors import OptionError
 from rcq.io.readers import Scan, read_scan
-from rcq.scan import presets
 from rcq.scan.check import tf_warnings
 from rcq.scan.scene import SceneSettings, write_scene
 from rcq.scan.views import camera, distance, view_angles
