@@ -81,6 +81,13 @@ def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
     _run([rcq, "render", "mine/absorb.xml", "-o", "y.exr", "-D", "res=16", "--spp", "1"], tmp_path, env)
     assert (tmp_path / "y.exr").is_file()
 
+    # a scan, with a bundled preset (package data of rcq.scan): image and scene file
+    (scan,) = venv.glob("lib/python*/site-packages/nibabel/tests/data/anatomical.nii")
+    _run([rcq, "render", scan, "-o", "scan.png", "--preset", "mr-t1-brain", "--res", "16"], tmp_path, env)
+    assert (tmp_path / "scan.png").stat().st_size > 0
+    _run([rcq, "scene", scan, "-o", "scan/scene.xml", "--preset", "ct-bone"], tmp_path, env)
+    assert (tmp_path / "scan" / "data" / "scene.vol").is_file()
+
     _run([rcq, "study", "--quick", "-o", "study"], tmp_path, env)
     assert (tmp_path / "study" / "index.html").stat().st_size > 0
     assert (tmp_path / "study" / "results.json").stat().st_size > 0
