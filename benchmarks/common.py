@@ -107,5 +107,5 @@ def save_json(path, result) -> None:
     import json
 
     if path:
-        with open(path, "w") as fh:
+        with open(path, "w", encoding="utf-8") as fh:
             json.dump(result, fh, indent=2)

@@ -103,7 +103,7 @@ def main(argv=None) -> int:
         print(f"{args.variant} {n}^3 at {res}^2, post, {shading}: first frame {first:.2f} s, "
               f"then {med * 1e3:.1f} ms/frame = {1.0 / med:.1f} frames/s", flush=True)
     if args.json:
-        with open(args.json, "w") as fh:
+        with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(out, fh, indent=2)
     return 0 if ok else 1
 

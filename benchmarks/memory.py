@@ -60,7 +60,7 @@ def main(argv=None) -> int:
                          "peak_gib": peak / 2**30, "rcq_adds_gib": (peak - loaded) / 2**30})
             print(f"{args.n}^3 {order:14s} {fmt}: first frame {sec:.2f} s, RSS after loading {loaded / 2**30:.2f} "
                   f"GiB, peak {peak / 2**30:.2f} GiB (rcq adds {(peak - loaded) / 2**30:.2f} GiB)", flush=True)
-    with open(args.json, "w") as fh:
+    with open(args.json, "w", encoding="utf-8") as fh:
         json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "n": args.n,
                    "rows": rows}, fh, indent=2)
     return 0

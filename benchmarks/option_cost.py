@@ -75,7 +75,7 @@ def main(argv=None) -> int:
         print(f"{r['option']:32s} {r['seconds']:.3f} s/frame  {r['samples'] / 1e6:6.1f} M samples  "
               f"{r['ns_per_sample']:.2f} ns/sample  x{r['ratio']:.2f}")
     if args.json:
-        with open(args.json, "w") as fh:
+        with open(args.json, "w", encoding="utf-8") as fh:
             json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(),
                        "grid": args.n, "image": args.res, "rows": rows}, fh, indent=2)
     return 0

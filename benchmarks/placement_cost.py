@@ -71,7 +71,7 @@ def main(argv=None) -> int:
         rows.append(row)
         print(f"{n}^3: {first:.2f} s first call, {second:.2f} s cached; peak +{(peak - loaded) / 2**20:.0f} MiB "
               f"(grid {4 * n**3 / 2**20:.0f} MiB); max |L - L_true| {err:.1e}", flush=True)
-    with open(os.path.join(here, args.json), "w") as fh:
+    with open(os.path.join(here, args.json), "w", encoding="utf-8") as fh:
         json.dump({"machine": machine(), "rev": git_rev(), "rows": rows}, fh, indent=1)
     return 0
 

@@ -106,7 +106,7 @@ def main(argv=None) -> int:
     print("banding (error neighbour correlation) at f=1: plain {correlation_plain:.3f}, jitter "
           "{correlation_jitter:.3f}; RMSE at 16 spp: plain {rmse_16spp_plain:.2e}, jitter "
           "{rmse_16spp_jitter:.2e}".format(**band))
-    with open(args.json, "w") as fh:
+    with open(args.json, "w", encoding="utf-8") as fh:
         json.dump(out, fh, indent=2)
     return 0
 

@@ -57,7 +57,7 @@ def main(argv=None) -> int:
                          "seconds": sec, "msamples": samples / 1e6, "msamples_per_s": samples / sec / 1e6})
             print(f"{order:14s} {interp:9s} {shading:5s} first {first:.2f} s, {sec:.3f} s/frame, "
                   f"{samples / 1e6:.1f} M samples, {samples / sec / 1e6:.0f} M samples/s")
-    with open(args.json, "w") as fh:
+    with open(args.json, "w", encoding="utf-8") as fh:
         json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(),
                    "res": args.res, "rows": rows}, fh, indent=2)
     return 0

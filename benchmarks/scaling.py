@@ -71,7 +71,7 @@ def main(argv=None) -> int:
         empty = float(np.mean(data == 0))
         for skip in (True, False):
             row("empty" + ("" if skip else " (no skip)"), f"{empty:.2f}", data, 512, 2, skip)
-    with open(args.json, "w") as fh:
+    with open(args.json, "w", encoding="utf-8") as fh:
         json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "rows": rows}, fh,
                   indent=2)
     return 0

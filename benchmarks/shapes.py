@@ -31,7 +31,7 @@ def _torus_obj(path, R=0.65, r=0.3, n=96, m=48):
             a, b = i * m + j + 1, ((i + 1) % n) * m + j + 1
             c, d = ((i + 1) % n) * m + (j + 1) % m + 1, i * m + (j + 1) % m + 1
             lines += [f"f {a} {b} {c}", f"f {a} {c} {d}"]
-    with open(path, "w") as fh:
+    with open(path, "w", encoding="utf-8") as fh:
         fh.write("\n".join(lines) + "\n")
     return path
 

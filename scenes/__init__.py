@@ -81,7 +81,7 @@ def _locked(folder: str):
     except ImportError:  # not POSIX: atomic writes still keep every file whole
         yield
         return
-    with open(os.path.join(folder, ".lock"), "a") as fh:
+    with open(os.path.join(folder, ".lock"), "a", encoding="utf-8") as fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
         try:
             yield
@@ -104,7 +104,7 @@ def _prepare(folder: str, quiet: bool) -> None:
     stamp = os.path.join(data, ".key")
     current = key()
     try:
-        with open(stamp) as fh:
+        with open(stamp, encoding="utf-8") as fh:
             made_with = fh.read().strip()
     except OSError:
         made_with = None

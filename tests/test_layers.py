@@ -59,7 +59,7 @@ def _modules():
 
 
 def _imports(name: str, path: str, top_level_only: bool = False):
-    tree = ast.parse(open(path).read())
+    tree = ast.parse(open(path, encoding="utf-8").read())
     pkg = name if path.endswith("__init__.py") else name.rsplit(".", 1)[0]
     nodes = tree.body if top_level_only else ast.walk(tree)
     for node in nodes:

@@ -52,7 +52,7 @@ def test_every_option_has_a_test_value():
 
 
 def test_readme_option_table_is_the_declaration():
-    text = open(README).read()
+    text = open(README, encoding="utf-8").read()
     m = re.search(r"<!-- options: generated[^\n]*-->\n(.*?)\n<!-- options: end -->", text, re.S)
     assert m, "README lacks the generated option table (python -m rcq.options)"
     assert m.group(1) == markdown_table(), "README's option table is stale: paste `python -m rcq.options`"

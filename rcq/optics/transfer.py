@@ -425,7 +425,7 @@ def load(path: str) -> TransferFunction:
     if not os.path.isfile(path):
         raise OptionError(f"transfer-function file 'tf' = {path!r} does not exist")
     try:
-        with open(path) as fh:
+        with open(path, encoding="utf-8") as fh:
             obj = json.load(fh)
     except json.JSONDecodeError as exc:
         raise OptionError(f"transfer-function file {path!r} is not valid JSON: {exc}") from None

@@ -91,7 +91,7 @@ def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
         if not os.path.isfile(name_or_path):
             raise OptionError(f"preset file {name_or_path!r} does not exist")
         try:
-            with open(name_or_path) as fh:
+            with open(name_or_path, encoding="utf-8") as fh:
                 obj = json.load(fh)
         except json.JSONDecodeError as exc:
             raise OptionError(f"preset file {name_or_path!r} is not valid JSON: {exc}") from None

@@ -156,7 +156,7 @@ def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: 
     write_vol(vol, scan.data.astype(np.float32))
     text = scene_xml(scan, f"data/{stem}.vol", tf, settings, comment)
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as fh:
+    with open(tmp, "w", encoding="utf-8") as fh:
         fh.write(text)
     os.replace(tmp, path)
     return vol
