@@ -1,11 +1,11 @@
 """The ``rcq`` command line: ``rcq render|sweep|compare|precision|bits|study|scenes ...``.
 
-Exit status: 0 on success, 2 on an error, 1 when ``compare`` finds
-raycast and volpath disagree.
+Exit status: 0 on success, 2 on an error (bad input or usage), 1 when
+``compare`` finds raycast and volpath disagree, 130 on an interrupt.
 
 The only module that parses command lines. Errors are printed as one line
-``rcq: error: ...`` and give exit status 2; a missing or unusable libLLVM
-says what to install.
+``rcq: error: ...`` (usage errors included) and give exit status 2; a
+missing or unusable libLLVM says what to install.
 """
 
 from __future__ import annotations
@@ -16,14 +16,31 @@ import sys
 import time
 
 
-def _defines(pairs) -> dict:
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors as one line and exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"rcq: error: {message} (see {self.prog} --help)\n")
+
+
+def _defines(pairs, flag: str = "-D") -> dict:
+    from rcq.errors import OptionError
+
     out = {}
     for item in pairs or []:
-        if "=" not in item:
-            raise SystemExit(f"rcq: error: -D expects name=value (got {item!r})")
-        k, v = item.split("=", 1)
+        k, sep, v = item.partition("=")
+        if not sep or not k.strip():
+            raise OptionError(f"{flag} expects name=value (got {item!r})")
         out[k.strip()] = v.strip()
     return out
+
+
+def _one_line(text: str) -> str:
+    """Mitsuba's multi-line messages as one line, their header kept, ``[file.cpp:123]`` markers dropped."""
+    import re
+
+    lines = [re.sub(r"\[[\w./-]+\.(?:cpp|h):\d+\]\s*", "", ln).strip() for ln in text.strip().splitlines()]
+    return " ".join(ln for ln in lines if ln)
 
 
 def _friendly(exc: BaseException) -> str:
@@ -33,14 +50,16 @@ def _friendly(exc: BaseException) -> str:
     seen, visited = exc, set()
     while seen is not None and id(seen) not in visited:  # chains can loop
         if isinstance(seen, RcqError):
-            return str(seen)
+            return _one_line(str(seen))
         visited.add(id(seen))
         seen = seen.__cause__ or seen.__context__
     text = str(exc)
     for marker in ("OptionError: ", "SceneError: ", "BackendError: ", "RcqError: "):
         if marker in text:
             return text.rsplit(marker, 1)[1].strip().splitlines()[0]
-    return text.strip().splitlines()[-1] if text.strip() else type(exc).__name__
+    if isinstance(exc, OSError) and exc.filename:
+        return f"{exc.strerror or exc}: {exc.filename!r}"
+    return _one_line(text) or type(exc).__name__
 
 
 def _scene_file(arg: str) -> str:
@@ -58,19 +77,45 @@ def _scene_file(arg: str) -> str:
     raise SceneError(f"scene file {arg!r} does not exist, and no bundled scene has that name ({bundled})")
 
 
-def cmd_render(args) -> int:
+def _start(args) -> None:
+    """Variant, thread count and progress bars, before any work."""
     import rcq
-    from rcq.io import images as io
-    from rcq.io.scene import load_scene, render
+    from rcq.analysis import progress
 
     rcq.set_variant(args.variant)
-    scene = load_scene(_scene_file(args.scene), **_defines(args.define))
+    if getattr(args, "threads", None) is not None:
+        import drjit as dr
+
+        dr.set_thread_count(args.threads)
+    progress.configure(sys.stderr.isatty() and not getattr(args, "quiet", False))
+
+
+def _say(args):
+    from rcq.analysis import progress
+
+    return (lambda line: None) if getattr(args, "quiet", False) else progress.say
+
+
+def cmd_render(args) -> int:
+    from rcq.errors import OptionError
+    from rcq.io import images as io
+    from rcq.io.scene import load_scene_with, render
+
+    out = args.output
+    if not out.lower().endswith(".exr"):
+        raise OptionError(f"-o must name an .exr file (got {out!r}; a .png is written beside it)")
+    _start(args)
+    opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
+    scene = load_scene_with(_scene_file(args.scene), _defines(args.define))
+    if opts:
+        renderer = getattr(scene.integrator(), "renderer", None)
+        if renderer is None:
+            raise OptionError(f"--raycast sets options of the raycast integrator; this scene's integrator is "
+                              f"{type(scene.integrator()).__name__}")
+        renderer.set_options(**opts)
     t0 = time.perf_counter()
     img = render(scene, spp=args.spp)
     seconds = time.perf_counter() - t0
-    out = args.output
-    if not out.lower().endswith(".exr"):
-        raise SystemExit(f"rcq: error: -o must name an .exr file (got {out!r})")
     io.write_exr(out, img)
     png = os.path.splitext(out)[0] + ".png"
     io.write_png(png, img)
@@ -80,13 +125,13 @@ def cmd_render(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    import rcq
     from rcq.analysis.sweep import parse_param, run_sweep
 
-    rcq.set_variant(args.variant)
+    _start(args)
     params = [parse_param(p) for p in args.param or []]
     result = run_sweep(_scene_file(args.scene), params, args.output, defines=_defines(args.define), spp=args.spp,
-                       reference=_defines(args.reference) or None, progress=lambda line: print(line, flush=True))
+                       reference=_defines(args.reference, "--reference") or None, progress=_say(args),
+                       fresh=args.fresh)
     print(f"{len(result.records)} renders -> {args.output}/results.json, results.csv, contact_sheet.png")
     return 0
 
@@ -102,14 +147,12 @@ def _typed(value: str):
 
 
 def cmd_compare(args) -> int:
-    import rcq
     from rcq.analysis.compare import format_table, run_compare
 
-    rcq.set_variant(args.variant)
-    opts = {k: _typed(v) for k, v in _defines(args.raycast).items()}
+    _start(args)
+    opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
     res = run_compare(_scene_file(args.scene), args.output, res=args.res, quick=args.quick,
-                      defines=_defines(args.define), raycast_options=opts,
-                      progress=lambda line: print(line, flush=True))
+                      defines=_defines(args.define), raycast_options=opts, progress=_say(args))
     print(format_table(res))
     verdict = res["agreement"]
     print(f"{'PASS' if verdict['passed'] else 'FAIL'}: raycast and volpath "
@@ -118,11 +161,10 @@ def cmd_compare(args) -> int:
 
 
 def cmd_study(args) -> int:
-    import rcq
     from rcq.analysis.study import run_study
 
-    rcq.set_variant(args.variant)
-    res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=lambda line: print(line, flush=True))
+    _start(args)
+    res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=_say(args))
     bad = [c for c in res["claims"] if c["agree"] == "no"]
     print(f"{len(res['claims'])} claims, {len(bad)} not reproduced; {res['seconds']:.0f} s -> "
           f"{args.output}/index.html, results.json")
@@ -132,12 +174,11 @@ def cmd_study(args) -> int:
 def cmd_precision(args) -> int:
     import json
 
-    import rcq
     from rcq.analysis.precision_study import run_precision
 
-    rcq.set_variant(args.variant)
+    _start(args)
     res = run_precision(_scene_file(args.scene), args.output, quick=args.quick, f=args.samples_per_voxel,
-                        progress=lambda line: print(line, flush=True))
+                        progress=_say(args))
     print(json.dumps(res["fig10"]["max_within_1_lsb_from_bits"]), "-> first buffer bits with max error <= 1 LSB")
     print(f"wrote {args.output}/precision.json and its figures")
     return 0
@@ -171,8 +212,27 @@ def cmd_scenes(args) -> int:
     return 0
 
 
+def _positive(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer (got {text!r})") from None
+    if n <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer (got {text!r})")
+    return n
+
+
+def _common(p) -> None:
+    """Options of every sub-command that renders."""
+    p.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    p.add_argument("-t", "--threads", type=_positive, default=None, metavar="N",
+                   help="render threads, as Mitsuba's -t (default: one per core)")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress bar and no per-step lines (bars are shown only on a terminal)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="rcq", description="Volume ray casting for Mitsuba 3 (rcq).")
+    ap = _Parser(prog="rcq", description="Volume ray casting for Mitsuba 3 (rcq).")
     sub = ap.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("render", help="render a scene to EXR and PNG")
@@ -180,8 +240,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", required=True, help="output .exr (a .png is written beside it)")
     r.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE",
                    help="fill the scene's <default name=...>, as Mitsuba's -D does")
-    r.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
-    r.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    r.add_argument("--spp", type=_positive, default=None, help="samples per pixel (default: the scene's)")
+    r.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
+                   help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8 (see README)")
+    _common(r)
     r.set_defaults(func=cmd_render)
 
     w = sub.add_parser("sweep", help="render a grid of settings: images, differences, times, contact sheet")
@@ -193,27 +255,30 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--reference", action="append", metavar="NAME=VALUE",
                    help="settings of a reference render (e.g. samples_per_voxel=64): every render's error against it")
     w.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="fixed scene defaults")
-    w.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
-    w.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    w.add_argument("--spp", type=_positive, default=None, help="samples per pixel (default: the scene's)")
+    w.add_argument("--fresh", action="store_true",
+                   help="replace what DIR holds (by default images whose key matches are kept, others redone)")
+    _common(w)
     w.set_defaults(func=cmd_sweep)
 
     st = sub.add_parser("study", help="the report's experiments as one illustrated report (index.html)")
     st.add_argument("-o", "--output", required=True, help="output folder")
     st.add_argument("--quick", action="store_true", help="small images and fewer settings (under 3 minutes)")
     st.add_argument("--fresh", action="store_true",
-                    help="redo every section (by default sections finished before, in DIR/.sections, are kept)")
-    st.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+                    help="redo every section (by default sections finished before with the same key, "
+                         "in DIR/.sections, are kept)")
+    _common(st)
     st.set_defaults(func=cmd_study)
 
     c = sub.add_parser("compare", help="raycast against volpath: statistical agreement and speed against error")
     c.add_argument("scene", help="a physical-mode scene (no TF), e.g. absorb or scatter (bundled) or an XML file")
     c.add_argument("-o", "--output", required=True, help="output folder")
-    c.add_argument("--res", type=int, default=48, help="image size (default 48)")
+    c.add_argument("--res", type=_positive, default=48, help="image size (default 48)")
     c.add_argument("--quick", action="store_true", help="fewer settings and samples")
     c.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene defaults")
     c.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
                    help="raycast options for the agreement check, e.g. opacity_correction=false")
-    c.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    _common(c)
     c.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("precision", help="the report's section 3 experiments: figs. 10-13, sqrt encoding")
@@ -221,7 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--quick", action="store_true", help="fewer bit counts")
     p.add_argument("--samples-per-voxel", type=float, default=1.0, help="f (default 1)")
-    p.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    _common(p)
     p.set_defaults(func=cmd_precision)
 
     b = sub.add_parser("bits", help="bits that keep corrected opacities representable (report, section 3.3)")
@@ -238,11 +303,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    if getattr(args, "spp", None) is not None and args.spp <= 0:
-        print(f"rcq: error: --spp must be a positive integer (got {args.spp})", file=sys.stderr)
-        return 2
     try:
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as exc:  # usage errors (one line, printed) and --help
+            return exc.code if isinstance(exc.code, int) else 2
         return args.func(args)
     except SystemExit:
         raise

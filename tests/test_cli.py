@@ -26,7 +26,7 @@ def test_render_writes_exr_that_reads_back_equal(tmp_path, capsys):
 def test_render_errors_are_one_line(tmp_path, capsys):
     rc = cli.main(["render", scene_path("absorb.xml"), "-o", str(tmp_path / "x.exr"),
                    "-D", "integrator=raycast", "--spp", "0"])
-    assert rc == 2 and "--spp must be a positive integer" in capsys.readouterr().err
+    assert rc == 2 and "argument --spp: must be a positive integer" in capsys.readouterr().err
     rc = cli.main(["render", scene_path("layers.xml"), "-o", str(tmp_path / "x.exr"), "-D", "f=0.1"])
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("rcq: error: raycast: 'samples_per_voxel' must lie in [0.5, 64]")

@@ -81,7 +81,7 @@ def test_absurd_grid_is_refused_before_allocating(tmp_path):
 
 def test_zero_and_negative_image_size(capsys):
     err = _cli_error(capsys, scene_path("absorb.xml"), "-o", "/tmp/never.exr", "-D", "res=0")
-    assert "image size must be positive (got 0x0)" in err
+    assert "image size must be positive (got 0x0;" in err
     # Mitsuba's own error for a negative size (this once looped forever in
     # rcq's error reporting, on an exception chained to itself).
     err = _cli_error(capsys, scene_path("absorb.xml"), "-o", "/tmp/never.exr", "-D", "res=-3")

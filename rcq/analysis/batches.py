@@ -7,7 +7,12 @@ import numpy as np
 from rcq.io.scene import render
 
 
-def render_batches(scene, integrator, batches: int, spp: int, seed0: int = 0) -> np.ndarray:
-    """(batches, H, W, C) float64: ``batches`` renders with seeds seed0, seed0+1, ..."""
-    out = [render(scene, integrator=integrator, spp=spp, seed=seed0 + k) for k in range(batches)]
+def render_batches(scene, integrator, batches: int, spp: int, seed0: int = 0, tick=None) -> np.ndarray:
+    """(batches, H, W, C) float64: ``batches`` renders with seeds seed0, seed0+1, ...;
+    ``tick()`` after each (a progress bar's step)."""
+    out = []
+    for k in range(batches):
+        out.append(render(scene, integrator=integrator, spp=spp, seed=seed0 + k))
+        if tick is not None:
+            tick()
     return np.stack(out).astype(np.float64)[..., :3]

@@ -39,7 +39,7 @@ from rcq.analysis.batches import render_batches
 from rcq.analysis.stats import agreement
 from rcq.errors import OptionError
 from rcq.io import images as io
-from rcq.io.scene import load_scene, render
+from rcq.io.scene import load_scene_with, render
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 SPP_SWEEP = (4, 16, 64, 256, 1024)
@@ -144,25 +144,36 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     """See the module docstring. ``raycast_options`` (dict) change the raycast
     of the agreement check, e.g. ``{"opacity_correction": False,
     "samples_per_voxel": 4.0}`` to show that the check catches a wrong one."""
+    from rcq.analysis import progress as bars
     from rcq.analysis.plots import speed_vs_error_plot, t_image_plot
+    from rcq.analysis.provenance import render_key
 
-    os.makedirs(out_dir, exist_ok=True)
-    defines = {"res": str(res), **(defines or {})}
-    scene = load_scene(scene_path, **defines)
+    defines = {k: str(v) for k, v in (defines or {}).items()}
+    scene = load_scene_with(scene_path, defines, size=res)  # the film set directly where no res default
     _check_comparable(scene)
     probe = mi.load_dict({"type": "raycast", "samples_per_voxel": 16.0, "termination": 0.0,
                           **(raycast_options or {})})
     grid = probe.renderer.grid(scene)
+    os.makedirs(out_dir, exist_ok=True)
     albedo = grid.albedo or 0.0
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
     volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth})
-    result: dict = {"scene": scene_path, "res": res, "albedo": albedo, "volpath_max_depth": max_depth}
+    result: dict = {"scene": scene_path, "res": res, "albedo": albedo, "volpath_max_depth": max_depth,
+                    "key": render_key(scene_path, scene, defines, integrator=probe,
+                                      extra={"quick": quick, "volpath": str(volpath)})}
+
+    B_vp, spp_vp = (6, 64) if quick else (8, 256)
+    f_sweep = F_SWEEP[:4] if quick else F_SWEEP
+    spp_sweep = SPP_SWEEP[:3] if quick else SPP_SWEEP
+    steps = B_vp + 4 + 2 * (len(f_sweep) + len(spp_sweep)) + 1 + len(spp_sweep) + 1  # renders, references
+    bar = bars.bar(steps, "compare")
+    tick = lambda: bar.update(1)  # noqa: E731
 
     # 1. agreement
-    B_vp, spp_vp = (6, 64) if quick else (8, 256)
-    vp = render_batches(scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000)
-    rc = render_batches(scene, probe, batches=4, spp=32, seed0=0)
+    progress(f"agreement: volpath {B_vp} x {spp_vp} spp and raycast 4 x 32 spp at {res}x{res} ...")
+    vp = render_batches(scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000, tick=tick)
+    rc = render_batches(scene, probe, batches=4, spp=32, seed0=0, tick=tick)
     floor = sample_bound(scene, grid) / (B_vp * spp_vp)
     verdict, t_img = agreement(rc, vp, alpha=0.01, floor=floor)
     t_image_plot(t_img, os.path.join(out_dir, "t_image.png"), str(verdict))
@@ -174,8 +185,6 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
 
     # 2. speed against error
     spp_rc = 4
-    f_sweep = F_SWEEP[:4] if quick else F_SWEEP
-    spp_sweep = SPP_SWEEP[:3] if quick else SPP_SWEEP
     refs = {}
 
     def reference(spp, f=64.0):
@@ -184,21 +193,25 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
         # is 1e-3 and more, at a quarter of the cost.
         if (spp, f) not in refs:
             refs[(spp, f)] = render(scene, integrator=_raycast(f), spp=spp, seed=0)
+            tick()
         return refs[(spp, f)]
 
     rows = []
     for f in f_sweep:
         img, sec, comp = _timed(scene, _raycast(f), spp_rc, 0)
+        bar.update(2)
         rows.append({"method": "raycast", "setting": f"f={f:g}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp_rc))})
         progress(f"raycast f={f:g}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
     for spp in spp_sweep:
         img, sec, comp = _timed(scene, volpath, spp, 0)
+        bar.update(2)
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp, 16.0))})
         progress(f"volpath spp={spp}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
     if not scattering:
         exact = render(scene, integrator=mi.load_dict({"type": "rcq_exact"}), spp=spp_rc, seed=0)
+        tick()
         result["reference_vs_exact"] = metrics(reference(spp_rc), exact)
         rmse = result["reference_vs_exact"]["rmse"]
         progress(f"reference (raycast f=64) against exact float64: RMSE {rmse:.3g}")
@@ -218,6 +231,7 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     if scattering:
         full = render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1}),
                       spp=spp_vp * (2 if quick else 4), seed=77)
+        tick()
         single = vp.mean(axis=0)
         result["multiple_scattering"] = {
             "mean_full": float(full.mean()), "mean_single": float(single.mean()),
@@ -226,6 +240,7 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
         progress(f"multiple scattering left out: {100 * result['multiple_scattering']['relative_missing']:.1f} % "
                  "of the light (volpath unlimited depth vs max_depth=2)")
 
+    bar.close()
     with io.atomic_path(os.path.join(out_dir, "compare.json"), ".json") as tmp, open(tmp, "w") as fh:
         json.dump(result, fh, indent=2)
     cols = ["method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip"]

@@ -29,8 +29,9 @@ import os
 
 import numpy as np
 
+from rcq.errors import SceneError
 from rcq.io import images as io
-from rcq.io.scene import load_scene, render
+from rcq.io.scene import load_scene, render, scene_defaults
 
 LSB = 1.0 / 255.0
 
@@ -52,6 +53,15 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
                   progress=print) -> dict:
     from rcq.analysis.plots import error_vs_bits_plot, image_strip
 
+    declared = scene_defaults(scene_path)
+    if "fog" not in declared:
+        raise SceneError(f"precision: scene {os.path.basename(scene_path)!r} has no <default name='fog'> (the fog "
+                         f"opacity per voxel it varies), as scenes/fog.xml has; its defaults: "
+                         f"{', '.join(declared) or 'none'}")
+    if not 0.5 <= f <= 64:
+        from rcq.errors import OptionError
+
+        raise OptionError(f"precision: --samples-per-voxel must lie in [0.5, 64] (got {f:g})")
     os.makedirs(out_dir, exist_ok=True)
     results: dict = {"scene": scene_path, "f": f, "unit": "8-bit LSB (1/255)"}
 

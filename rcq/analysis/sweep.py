@@ -17,8 +17,15 @@ renders every combination and writes, into the output folder:
 
 A parameter is a ``raycast`` option (``samples_per_voxel``, ``order``,
 ``interpolation``, ``shading``, ``termination``) or else one of the scene's
-``<default>`` names. A finished combination (its EXR and its ``.json``
-record present) is not rendered again: an interrupted sweep resumes.
+``<default>`` names. Every record holds the key of what made it
+(:mod:`rcq.analysis.provenance`: the scene's and its files' content, the
+``-D`` values, spp, seed, variant, the resolved options, rcq's version). A
+combination whose EXR is present and whose record's key equals the key of
+what would be rendered now is kept, so an interrupted sweep resumes; any
+other is rendered again, and the progress line says what changed. A folder
+that holds another scene's sweep is refused (``fresh=True``, ``--fresh``,
+replaces it). Every combination is loaded and checked (names, values,
+sample count, film size) before the folder is touched.
 """
 
 from __future__ import annotations
@@ -32,9 +39,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rcq.analysis.provenance import differences, digest, render_key
 from rcq.errors import OptionError
 from rcq.io import images as io
-from rcq.io.scene import load_scene, render
+from rcq.io.scene import check_scene, load_scene_with, render, scene_defaults
 from rcq.options import BY_NAME
 
 OPTION_NAMES = set(BY_NAME)
@@ -63,29 +71,85 @@ def parse_param(text: str) -> tuple[str, list]:
 class SweepResult:
     params: list[tuple[str, list]]
     records: list[dict] = field(default_factory=list)
+    scene: str = ""
 
     def to_json(self) -> dict:
-        return {"params": [[n, v] for n, v in self.params], "records": self.records}
+        return {"scene": self.scene, "params": [[n, v] for n, v in self.params], "records": self.records}
 
 
 def config_name(config: dict) -> str:
     return "_".join(f"{k}-{v}" for k, v in config.items()).replace("/", "-").replace(" ", "")
 
 
-def _render_config(scene_path: str, defines: dict, config: dict, spp, seed: int):
-    scene_defs = dict(defines)
-    opts = {}
+MANIFEST = "sweep.json"
+
+
+def _split(config: dict, defines: dict) -> tuple[dict, dict]:
+    scene_defs, opts = dict(defines), {}
     for k, v in config.items():
         if k in OPTION_NAMES:
             opts[k] = _convert(v)
         else:
             scene_defs[k] = v
-    scene = load_scene(scene_path, **scene_defs)
-    renderer = getattr(scene.integrator(), "renderer", None)
-    if opts:
-        if renderer is None:
-            raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator is not raycast")
-        renderer.set_options(**opts)
+    return scene_defs, opts
+
+
+class _Scenes:
+    """Loads a combination's scene, reusing the last one while its defines stay the same."""
+
+    def __init__(self, scene_path: str):
+        self.path, self.defs, self.scene = scene_path, None, None
+
+    def get(self, scene_defs: dict, opts: dict):
+        if scene_defs != self.defs:
+            self.scene, self.defs = None, None
+            self.scene, self.defs = load_scene_with(self.path, scene_defs), dict(scene_defs)
+        renderer = getattr(self.scene.integrator(), "renderer", None)
+        if opts:
+            if renderer is None:
+                raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator "
+                                  "is not raycast")
+            renderer.set_options(**opts)
+        return self.scene
+
+
+def _check_names(scene_path: str, names) -> None:
+    declared = scene_defaults(scene_path)
+    bad = [n for n in names if n not in OPTION_NAMES and n not in declared]
+    if bad:
+        raise OptionError(f"sweep: {', '.join(map(repr, bad))} is neither a raycast option nor a default of "
+                          f"{os.path.basename(scene_path)!r} (its defaults: {', '.join(declared) or 'none'}; "
+                          f"options: {', '.join(sorted(OPTION_NAMES))})")
+
+
+def validate(scene_path: str, params, defines: dict, spp, reference=None) -> None:
+    """Load and check every combination (and the reference) without rendering: a bad name or value,
+    a zero sample count or film size fails here, before any file is written."""
+    _check_names(scene_path, [n for n, _ in params] + list(reference or {}))
+    if spp is not None and int(spp) <= 0:
+        raise OptionError(f"spp must be a positive integer (got {spp})")
+    names = [n for n, _ in params]
+    configs = [dict(zip(names, values, strict=True)) for values in itertools.product(*(v for _, v in params))]
+    if reference:
+        configs.append(dict(reference))
+    seen = []  # (defines, renderer or None) of each distinct scene
+    for config in configs:
+        scene_defs, opts = _split(config, defines)
+        renderer = next((r for d, r in seen if d == scene_defs), False)
+        if renderer is False:
+            scene = load_scene_with(scene_path, scene_defs)
+            check_scene(scene, spp)
+            renderer = getattr(scene.integrator(), "renderer", None)
+            seen.append((scene_defs, renderer))
+            del scene
+        if opts:
+            if renderer is None:
+                raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator "
+                                  "is not raycast")
+            renderer.options.with_(**opts)
+
+
+def _render_twice(scene, spp, seed: int):
     t0 = time.perf_counter()
     img = render(scene, spp=spp, seed=seed)
     first = time.perf_counter() - t0
@@ -95,8 +159,36 @@ def _render_config(scene_path: str, defines: dict, config: dict, spp, seed: int)
     return img, first, warm
 
 
+def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
+    """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it."""
+    here = os.path.realpath(scene_path)
+    manifest = os.path.join(out_dir, MANIFEST)
+    if os.path.isdir(out_dir):
+        held = None
+        if os.path.isfile(manifest):
+            try:
+                with open(manifest) as fh:
+                    held = json.load(fh).get("scene")
+            except (OSError, ValueError, AttributeError):
+                held = "(unreadable sweep.json)"
+        elif any(n.endswith((".exr", ".json")) for n in os.listdir(out_dir)):
+            held = "(an unrecorded scene)"
+        if held is not None and held != here:
+            if not fresh:
+                raise OptionError(f"sweep: {out_dir!r} holds a sweep of {held}, not of {here}; "
+                                  "choose another folder or pass --fresh to replace it")
+        if fresh:
+            for n in os.listdir(out_dir):
+                full = os.path.join(out_dir, n)
+                if os.path.isfile(full) and n.endswith((".exr", ".png", ".json", ".csv")):
+                    os.remove(full)
+    os.makedirs(out_dir, exist_ok=True)
+    with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w") as fh:
+        json.dump({"scene": here}, fh)
+
+
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
-              spp=None, seed: int = 0, reference=None, progress=print) -> SweepResult:
+              spp=None, seed: int = 0, reference=None, progress=print, fresh: bool = False) -> SweepResult:
     """Render every combination of ``params``; see the module docstring.
 
     ``reference`` (dict of option or default -> value, e.g.
@@ -104,46 +196,68 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     image; every record then also gets ``rmse_vs_reference`` and
     ``max_abs_vs_reference``.
     """
+    from rcq.analysis import progress as bars
+
     if not params:
         raise OptionError("sweep: give at least one --param name=v1,v2,...")
-    os.makedirs(out_dir, exist_ok=True)
-    defines = defines or {}
+    defines = {k: str(v) for k, v in (defines or {}).items()}
+    validate(scene_path, params, defines, spp, reference)
+    _claim_folder(out_dir, scene_path, fresh)
     names = [n for n, _ in params]
     combos = list(itertools.product(*(v for _, v in params)))
     result = SweepResult(params)
+    result.scene = os.path.realpath(scene_path)
     images = {}
     ref_img = None
+    scenes = _Scenes(scene_path)
     if reference:
-        ref_img, _, _ = _render_config(scene_path, defines, dict(reference), spp, seed)
+        scene_defs, opts = _split(dict(reference), defines)
+        ref_img, _, _ = _render_twice(scenes.get(scene_defs, opts), spp, seed)
         io.write_exr(os.path.join(out_dir, "reference.exr"), ref_img)
         io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
     t_start = time.perf_counter()
-    for n, values in enumerate(combos, 1):
-        config = dict(zip(names, values, strict=True))
-        name = config_name(config)
-        exr, rec_path = os.path.join(out_dir, name + ".exr"), os.path.join(out_dir, name + ".json")
-        if os.path.isfile(exr) and os.path.isfile(rec_path):
-            with open(rec_path) as fh:
-                record = json.load(fh)
-            img = io.read_exr(exr)
-            state = "done before, kept"
-        else:
-            img, first, warm = _render_config(scene_path, defines, config, spp, seed)
-            io.write_exr(exr, img)
-            io.write_png(os.path.join(out_dir, name + ".png"), img)
-            record = {"config": config, "name": name, "first_s": first, "seconds": warm}
-            with io.atomic_path(rec_path, ".json") as tmp, open(tmp, "w") as fh:
-                json.dump(record, fh, indent=2)
-            state = f"{warm:.3f} s (first {first:.3f} s)"
-        images[values] = img
-        if ref_img is not None:
-            d = np.abs(img[..., :3].astype(np.float64) - ref_img[..., :3])
-            record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
-            record["max_abs_vs_reference"] = float(d.max())
-            state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
-        elapsed = time.perf_counter() - t_start
-        progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
-        result.records.append(record)
+    with bars.bar(len(combos), "sweep") as bar:
+        for n, values in enumerate(combos, 1):
+            config = dict(zip(names, values, strict=True))
+            name = config_name(config)
+            bar.set_postfix_str(name)
+            exr, rec_path = os.path.join(out_dir, name + ".exr"), os.path.join(out_dir, name + ".json")
+            scene_defs, opts = _split(config, defines)
+            scene = scenes.get(scene_defs, opts)
+            key = render_key(scene_path, scene, scene_defs, spp=spp, seed=seed)
+            old = None
+            if os.path.isfile(exr) and os.path.isfile(rec_path):
+                try:
+                    with open(rec_path) as fh:
+                        old = json.load(fh)
+                except (OSError, ValueError):
+                    old = None
+            if old is not None and old.get("key") == key:
+                record = old
+                img = io.read_exr(exr)
+                state = "done before, kept"
+            else:
+                img, first, warm = _render_twice(scene, spp, seed)
+                io.write_exr(exr, img)
+                io.write_png(os.path.join(out_dir, name + ".png"), img)
+                record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
+                          "key_digest": digest(key)}
+                with io.atomic_path(rec_path, ".json") as tmp, open(tmp, "w") as fh:
+                    json.dump(record, fh, indent=2)
+                state = f"{warm:.3f} s (first {first:.3f} s)"
+                if old is not None:
+                    state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} changed); " \
+                            + state
+            images[values] = img
+            if ref_img is not None:
+                d = np.abs(img[..., :3].astype(np.float64) - ref_img[..., :3])
+                record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
+                record["max_abs_vs_reference"] = float(d.max())
+                state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
+            elapsed = time.perf_counter() - t_start
+            bar.update(1)
+            progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
+            result.records.append(record)
     _add_differences(result, images, combos, out_dir)
     _write_tables(result, out_dir)
     from rcq.analysis.plots import contact_sheet

@@ -48,21 +48,132 @@ def volume_files(path: str, defaults: dict) -> list[str]:
     return out
 
 
-def load_scene(path: str, **defaults):
-    """``mi.load_file`` with checks first (the file, its ``.vol`` grids) and clean errors."""
-    from rcq.io.volfile import check_vol
+def _root(path: str):
+    import xml.etree.ElementTree as ET
 
     if not os.path.isfile(path):
         raise SceneError(f"scene file {path!r} does not exist")
-    for vol in volume_files(path, defaults):
-        check_vol(vol)
     try:
-        return mi.load_file(path, **{k: str(v) for k, v in defaults.items()})
+        return ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise SceneError(f"scene file {path!r} is not valid XML: {exc}") from None
+
+
+def scene_defaults(path: str) -> dict:
+    """The scene's ``<default name=... value=...>``s, in file order."""
+    return {d.get("name"): d.get("value") for d in _root(path).iter("default")}
+
+
+def check_defines(path: str, defines: dict) -> None:
+    """Refuse ``-D`` names the scene neither declares as a ``<default>`` nor uses as ``$name``
+    (Mitsuba's "Found unused parameters"), listing the scene's defaults."""
+    import re
+
+    declared = scene_defaults(path)
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        used = set(re.findall(r"\$(\w+)", fh.read()))
+    unknown = [k for k in defines if k not in declared and k not in used]
+    if unknown:
+        have = ", ".join(f"{k}={v}" for k, v in declared.items()) or "none"
+        raise SceneError(f"scene {os.path.basename(path)!r} has no default {', '.join(map(repr, unknown))} "
+                         f"(Mitsuba: found unused parameters); its defaults: {have}")
+
+
+def scene_files(path: str, defaults: dict) -> list[str]:
+    """Every file the scene names (``filename`` strings, ``<include>``s, a ``.json`` TF), ``$name`` filled,
+    resolved against the scene's folder: what a render depends on besides the XML."""
+    import re
+
+    root = _root(path)
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in defaults.items()})
+    folder = os.path.dirname(os.path.abspath(path))
+    out = []
+    for el in root.iter():
+        name = None
+        if el.tag == "include":
+            name = el.get("filename")
+        elif el.tag == "string" and (el.get("name") == "filename" or
+                                     (el.get("name") == "tf" and el.get("value", "").endswith(".json"))):
+            name = el.get("value")
+        if name:
+            name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
+            full = name if os.path.isabs(name) else os.path.join(folder, name)
+            if full not in out:
+                out.append(full)
+    return out
+
+
+def load_scene(path: str, **defaults):
+    """``mi.load_file`` with checks first (the file, its ``-D`` names, its ``.vol`` grids) and clean errors."""
+    return load_scene_with(path, defaults)
+
+
+def load_scene_with(path: str, defines: dict | None = None, *, size: int | None = None):
+    """:func:`load_scene` with ``defines`` as a dict, and optionally the film made ``size`` x ``size``:
+    through the scene's ``res`` default where it declares one (and ``defines`` does not set it),
+    else by setting the film's width and height in the XML itself."""
+    from rcq.io.volfile import check_vol
+
+    defines = {k: str(v) for k, v in (defines or {}).items()}
+    check_defines(path, defines)
+    for vol in volume_files(path, defines):
+        check_vol(vol)
+    text = None
+    if size is not None:
+        if "res" in scene_defaults(path):
+            defines.setdefault("res", str(int(size)))
+        else:
+            text = _resized(path, int(size))
+    try:
+        if text is None:
+            scene = mi.load_file(path, **defines)
+        else:
+            resolver = mi.file_resolver()
+            saved = [str(p) for p in resolver]
+            resolver.prepend(os.path.dirname(os.path.abspath(path)))  # relative file names, as load_file does
+            try:
+                scene = mi.load_string(text, **defines)
+            finally:
+                resolver.clear()
+                for p in saved:
+                    resolver.append(p)
     except RuntimeError as exc:
         ours = _unwrap(exc)
         if ours is exc:
             raise
         raise ours from exc
+    check_scene(scene)
+    return scene
+
+
+def _resized(path: str, size: int) -> str:
+    import xml.etree.ElementTree as ET
+
+    root = _root(path)
+    film = next((f for sensor in root.iter("sensor") for f in sensor.iter("film")), None)
+    if film is None:
+        raise SceneError(f"scene {os.path.basename(path)!r} has no <film> in a <sensor> to set the image size of")
+    for key in ("width", "height"):
+        el = next((i for i in film.iter("integer") if i.get("name") == key), None)
+        if el is None:
+            el = ET.SubElement(film, "integer", {"name": key})
+        el.set("value", str(size))
+    return ET.tostring(root, encoding="unicode")
+
+
+def check_scene(scene, spp=None, sensor: int = 0) -> None:
+    """Film size and sample count are positive (Mitsuba divides by the sample count: 0 is SIGFPE)."""
+    sensors = scene.sensors()
+    if not sensors:
+        raise SceneError("the scene has no sensor")
+    s = sensors[sensor]
+    size = s.film().crop_size()
+    if size[0] == 0 or size[1] == 0:
+        raise OptionError(f"image size must be positive (got {size[0]}x{size[1]}; the film's width and height)")
+    if spp is None and s.sampler().sample_count() == 0:
+        raise OptionError("the scene's sample count is 0 (its sampler's sample_count, e.g. -D spp=0): "
+                          "it must be a positive integer (set --spp N or -D spp=N)")
 
 
 def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
@@ -71,10 +182,9 @@ def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
     renderer = getattr(integ, "renderer", None)
     if renderer is not None:
         renderer.check(scene)  # raises SceneError before any kernel is traced
-    film = scene.sensors()[sensor].film()
-    size = film.crop_size()
-    if size[0] == 0 or size[1] == 0:
-        raise OptionError(f"image size must be positive (got {size[0]}x{size[1]})")
+    if spp is not None and int(spp) <= 0:
+        raise OptionError(f"spp must be a positive integer (got {spp})")
+    check_scene(scene, spp, sensor)
     kw = {"spp": int(spp)} if spp else {}
     img = mi.render(scene, integrator=integ, seed=seed, sensor=sensor, **kw)
     return np.array(img, dtype=np.float32)

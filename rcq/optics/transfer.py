@@ -86,7 +86,13 @@ class LinearTF:
                 "transfer function: control-point values must be strictly increasing "
                 f"(got {pts[:, 0].tolist()})"
             )
-        _check_unit("r g b alpha of the control points", pts[:, 1:])
+        for i, row in enumerate(pts):
+            for j, name in enumerate(("r", "g", "b", "alpha"), 1):
+                x = row[j]
+                if not (math.isfinite(x) and 0.0 <= x <= 1.0):
+                    what = "be finite" if not math.isfinite(x) else "lie in [0, 1]"
+                    raise OptionError(f"transfer function: control point {i + 1} (value {row[0]:g}): "
+                                      f"{name} must {what} (got {x:g})")
         pts.setflags(write=False)
         object.__setattr__(self, "points", pts)
 
