@@ -55,3 +55,21 @@ def test_quick_study(tmp_path, capsys):
     np.testing.assert_array_equal(mpimg.imread(tmp_path / "fig10_again.png"),
                                   mpimg.imread(out / "precision" / "fig10_error_vs_bits.png"))
     assert os.path.getsize(out / "index.html") > 2000
+
+    # A rerun keeps every section (same keys) and the header still says how long they took.
+    assert cli.main(["study", "-o", str(out), "--quick"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("done before, kept") == len(SECTIONS)
+    again = json.load(open(out / "results.json"))
+    assert abs(again["seconds"] - sum(res["section_seconds"].values())) < 1e-6 and again["seconds"] > 5
+    assert re.search(r"computed in [1-9]\d* s", open(out / "index.html").read())
+    # A checkpoint made by another rcq (its key differs) is redone, and the line says why.
+    ckpt = out / ".sections" / "thin_window-quick.json"
+    saved = json.load(open(ckpt))
+    saved["key"]["rcq"] = "0.0.0-other"
+    saved["section"]["numbers"]["pre_max"] = 123.0
+    json.dump(saved, open(ckpt, "w"))
+    assert cli.main(["study", "-o", str(out), "--quick"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("done before, kept") == len(SECTIONS) - 1 and "redone: rcq changed" in printed
+    assert json.load(open(out / "results.json"))["sections"]["thin_window"]["numbers"]["pre_max"] == 0.0

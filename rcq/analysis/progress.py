@@ -2,15 +2,19 @@
 
 Bars are off unless :func:`configure` turns them on: the CLI does so when
 stderr is a terminal and ``--quiet`` is not given, so a pipe, a log file or a
-test sees no bar. Lines (``progress`` callables elsewhere) go through
-:func:`say`, which keeps them from tearing a bar that is being drawn.
+test sees no bar. One bar is drawn at a time: a bar opened while another is
+open (a comparison inside the study's section) stays silent, the outer one
+counts. Lines (``progress`` callables elsewhere) go through :func:`say`,
+which keeps them from tearing a bar that is being drawn.
 """
 
 from __future__ import annotations
 
+import contextlib
 import sys
 
 _enabled = False
+_open = 0
 
 
 def configure(enabled: bool) -> None:
@@ -22,12 +26,57 @@ def enabled() -> bool:
     return _enabled
 
 
-def bar(total: int | None, desc: str, unit: str = "render"):
-    """A tqdm bar (a do-nothing one when bars are off); use as a context manager and ``.update()``."""
-    from tqdm import tqdm
+class _Bar:
+    def __init__(self, total, desc, unit):
+        global _open
+        from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit=unit, disable=not _enabled, file=sys.stderr, leave=False,
-                dynamic_ncols=True)
+        self._tqdm = tqdm(total=total, desc=desc, unit=unit, disable=not _enabled or _open > 0, file=sys.stderr,
+                          leave=False, dynamic_ncols=True)
+        _open += 1
+        self._closed = False
+
+    def update(self, n: int = 1) -> None:
+        self._tqdm.update(n)
+
+    def set_postfix_str(self, text: str) -> None:
+        self._tqdm.set_postfix_str(text, refresh=False)
+
+    @property
+    def n(self) -> int:
+        return self._tqdm.n
+
+    def close(self) -> None:
+        global _open
+        if not self._closed:
+            self._closed = True
+            _open -= 1
+            self._tqdm.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def bar(total: int | None, desc: str, unit: str = "render") -> _Bar:
+    """A tqdm bar (silent when bars are off or another is open); a context manager with ``update()``."""
+    return _Bar(total, desc, unit)
+
+
+@contextlib.contextmanager
+def counting(desc: str, total: int | None = None):
+    """A bar that steps once per :func:`rcq.io.scene.render` inside the ``with`` block."""
+    from rcq.io import scene
+
+    with bar(total, desc) as b:
+        hook = b.update
+        scene.RENDER_HOOKS.append(hook)
+        try:
+            yield b
+        finally:
+            scene.RENDER_HOOKS.remove(hook)
 
 
 def say(line: str) -> None:

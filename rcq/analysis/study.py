@@ -260,7 +260,10 @@ class Study:
 
     # -- output --------------------------------------------------------------
     def write(self):
-        self.results["seconds"] = time.perf_counter() - self.t0
+        # The time the results took to compute (kept sections count their own time), and this run's.
+        self.results["this_run_seconds"] = time.perf_counter() - self.t0
+        self.results["seconds"] = sum(self.results.get("section_seconds", {}).values()) or \
+            self.results["this_run_seconds"]
         with io.atomic_path(os.path.join(self.out, "results.json"), ".json") as tmp, open(tmp, "w") as fh:
             json.dump(self.results, fh, indent=2, default=float)
         with io.atomic_path(os.path.join(self.out, "index.html"), ".html") as tmp, open(tmp, "w") as fh:
@@ -273,6 +276,13 @@ def _within_verdict(bits) -> str:
     return "yes" if bits == 16 else ("yes (sooner)" if bits < 16 else "no (later)")
 
 
+def _this_run(results: dict) -> str:
+    this = results.get("this_run_seconds")
+    if this is None or abs(this - results.get("seconds", 0)) < 1:
+        return ""
+    return f" (this run {this:.0f} s; sections finished before were kept)"
+
+
 def render_html(results: dict) -> str:
     """The page, from the results dictionary alone."""
     e = html.escape
@@ -283,7 +293,8 @@ def render_html(results: dict) -> str:
              "</style></head><body>",
              "<h1>rcq study: HPL-96-130 reproduced</h1>",
              f"<p>{'Quick run' if results['quick'] else 'Full run'}, images {results['res']}&sup2;, "
-             f"{results.get('seconds', 0):.0f} s. Every number below is in <code>results.json</code>.</p>",
+             f"computed in {results.get('seconds', 0):.0f} s{_this_run(results)}. Every number below is in "
+             "<code>results.json</code>.</p>",
              "<h2 id='claims'>The report says / we measure / agree?</h2><table><tr><th>the report says</th>"
              "<th>we measure</th><th>agree?</th></tr>"]
     for c in results["claims"]:
@@ -302,12 +313,42 @@ def render_html(results: dict) -> str:
 
 
 SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration", "volpath")
+#: The bundled scenes each section renders (their content and their files' content enter its key).
+SECTION_SCENES = {"sampling": ("iso.xml",), "thin_window": ("layers.xml",), "view": ("layers.xml",),
+                  "precision": ("fog.xml",), "selfocc": ("selfocc.xml",), "real_volume": ("mni.xml",),
+                  "preintegration": ("iso.xml",), "volpath": ("absorb.xml",)}
+
+
+def section_key(name: str, quick: bool) -> dict:
+    """What a section's results depend on: rcq's version, the variant, the mode, its scenes and their files."""
+    import mitsuba as mi
+
+    import rcq
+    from rcq.analysis.provenance import file_digest
+    from rcq.io.scene import scene_files
+
+    files = {}
+    for scene in SECTION_SCENES[name]:
+        try:
+            path = _scene(scene)
+        except SceneError as exc:  # mni without nilearn: the section says so, and is redone once it can run
+            files[scene] = f"unavailable: {exc}"
+            continue
+        files[scene] = file_digest(path)
+        for f in scene_files(path, {}):
+            files[os.path.relpath(f, os.path.dirname(path))] = file_digest(f)
+    return {"rcq": rcq.__version__, "variant": mi.variant(), "quick": quick, "section": name, "files": files}
 
 
 def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print) -> dict:
     """Run every section; a section finished before (its checkpoint in
-    ``DIR/.sections/``, from a run of the same mode) is kept, not redone, so an
-    interrupted study resumes where it stopped. ``fresh`` discards them."""
+    ``DIR/.sections/``, whose key, :func:`section_key`, equals this run's) is
+    kept, not redone, so an interrupted study resumes where it stopped; one
+    whose key differs is redone, and the line says what changed. ``fresh``
+    discards them all."""
+    from rcq.analysis import progress as bars
+    from rcq.analysis.provenance import differences
+
     study = Study(out_dir, quick, progress)
     ckpt_dir = os.path.join(out_dir, ".sections")
     if fresh and os.path.isdir(ckpt_dir):
@@ -315,22 +356,35 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
 
         shutil.rmtree(ckpt_dir)
     os.makedirs(ckpt_dir, exist_ok=True)
-    for name in SECTIONS:
+    seconds = {}
+    for k, name in enumerate(SECTIONS, 1):
         ckpt = os.path.join(ckpt_dir, f"{name}-{'quick' if quick else 'full'}.json")
+        key = section_key(name, quick)
+        saved = None
         if os.path.isfile(ckpt):
-            with open(ckpt) as fh:
-                saved = json.load(fh)
+            try:
+                with open(ckpt) as fh:
+                    saved = json.load(fh)
+            except (OSError, ValueError):
+                saved = None
+        if saved is not None and saved.get("key") == key:
             study.results["sections"][name] = saved["section"]
             study.results["claims"].extend(saved["claims"])
-            progress(f"[{len(study.results['sections'])}/8] {saved['section']['title']}: done before, kept")
+            seconds[name] = float(saved.get("seconds", 0.0))
+            progress(f"[{k}/{len(SECTIONS)}] {saved['section']['title']}: done before, kept")
             continue
+        redo = "" if saved is None else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
         n_claims = len(study.results["claims"])
-        getattr(study, name)()
+        t0 = time.perf_counter()
+        with bars.counting(f"[{k}/{len(SECTIONS)}] {name}"):
+            getattr(study, name)()
+        seconds[name] = time.perf_counter() - t0
         with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w") as fh:
-            json.dump({"section": study.results["sections"][name],
+            json.dump({"key": key, "seconds": seconds[name], "section": study.results["sections"][name],
                        "claims": study.results["claims"][n_claims:]}, fh, default=float)
         # Reported once its checkpoint is on disk: a section announced done is never redone.
-        progress(f"[{len(study.results['sections'])}/8] {study.results['sections'][name]['title']} "
-                 f"({time.perf_counter() - study.t0:.0f} s)")
+        progress(f"[{k}/{len(SECTIONS)}] {study.results['sections'][name]['title']} "
+                 f"({seconds[name]:.0f} s){redo}")
+    study.results["section_seconds"] = seconds
     study.write()
     return study.results

@@ -14,6 +14,9 @@ import numpy as np
 
 from rcq.errors import OptionError, SceneError
 
+#: Called after every :func:`render` with no arguments (a progress bar's step, see rcq.analysis.progress).
+RENDER_HOOKS: list = []
+
 
 def _unwrap(exc: Exception) -> Exception:
     text = str(exc)
@@ -187,4 +190,7 @@ def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
     check_scene(scene, spp, sensor)
     kw = {"spp": int(spp)} if spp else {}
     img = mi.render(scene, integrator=integ, seed=seed, sensor=sensor, **kw)
-    return np.array(img, dtype=np.float32)
+    out = np.array(img, dtype=np.float32)
+    for hook in list(RENDER_HOOKS):
+        hook()
+    return out
