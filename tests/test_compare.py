@@ -75,3 +75,28 @@ def test_unsupported_phase_function_is_refused(phase):
     d["sun"] = {"type": "directional", "direction": [0, 0, -1]}
     with pytest.raises(SceneError, match="'isotropic' and 'hg' phase functions, not RayleighPhaseFunction"):
         render(mi.load_dict(d))
+
+
+def _without_res(folder, size=40):
+    """absorb.xml as a user might write it: a fixed film size, no res default, its grid beside it."""
+    import os
+    import shutil
+
+    text = open(scene_path("absorb.xml")).read()
+    text = text.replace('    <default name="res" value="64"/>\n', "").replace("$res", str(size))
+    assert "res" not in [line.split('"')[1] for line in text.splitlines() if "<default" in line]
+    os.makedirs(folder / "data", exist_ok=True)
+    shutil.copy(scene_path("data/absorb.vol"), folder / "data" / "absorb.vol")
+    (folder / "fixed.xml").write_text(text)
+    return str(folder / "fixed.xml")
+
+
+def test_compare_reaches_the_film_of_a_scene_without_res(tmp_path, capsys):
+    scene = _without_res(tmp_path / "scene")
+    out = tmp_path / "cmp"
+    rc = cli.main(["compare", scene, "-o", str(out), "--quick", "--res", "16"])
+    assert rc == 0, capsys.readouterr().err
+    res = json.load(open(out / "compare.json"))
+    assert res["key"]["film"] == [16, 16] and res["key"]["defines"] == {}  # the film set directly
+    assert res["key"]["files"]["data/absorb.vol"] != "missing"
+    assert res["agreement"]["passed"]
