@@ -14,6 +14,9 @@ import numpy as np
 
 from rcq.errors import OptionError, SceneError
 
+#: A rough lower bound of the memory one sample (one lane of mi.render's wavefront) takes.
+LANE_BYTES = 128
+
 #: Called after every :func:`render` with no arguments (a progress bar's step, see rcq.analysis.progress).
 RENDER_HOOKS: list = []
 
@@ -174,9 +177,20 @@ def check_scene(scene, spp=None, sensor: int = 0) -> None:
     size = s.film().crop_size()
     if size[0] == 0 or size[1] == 0:
         raise OptionError(f"image size must be positive (got {size[0]}x{size[1]}; the film's width and height)")
-    if spp is None and s.sampler().sample_count() == 0:
+    n = int(spp) if spp is not None else int(s.sampler().sample_count())
+    if n == 0:
         raise OptionError("the scene's sample count is 0 (its sampler's sample_count, e.g. -D spp=0): "
                           "it must be a positive integer (set --spp N or -D spp=N)")
+    # mi.render traces every sample of the image at once: refuse what cannot fit rather than be killed.
+    from rcq.io.volfile import available_memory
+
+    lanes = int(size[0]) * int(size[1]) * n
+    memory = available_memory()
+    need = lanes * LANE_BYTES
+    if lanes >= 2**32 or (memory is not None and need > memory):
+        raise OptionError(f"{size[0]}x{size[1]} pixels x {n} samples = {lanes:.3g} samples at once need about "
+                          f"{need / 2**30:.3g} GiB" + (f", {memory / 2**30:.3g} GiB are available" if memory else "")
+                          + ": lower the image size or the sample count")
 
 
 def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
