@@ -16,6 +16,38 @@ def _plt():
     return plt
 
 
+def _wrap(text: str, width: int) -> str:
+    import textwrap
+
+    return "\n".join(textwrap.fill(part, width) for part in str(text).split("\n"))
+
+
+def overflowing_text(fig) -> list[str]:
+    """The texts of ``fig`` (titles, labels, tick labels, annotations) not wholly inside its canvas."""
+    from matplotlib.text import Text
+
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    canvas = fig.bbox
+    hidden = set()  # tick labels of ticks outside the axis's view: matplotlib does not draw them
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            lo, hi = sorted(axis.get_view_interval())
+            for tick in axis.get_major_ticks() + axis.get_minor_ticks():
+                loc = tick.get_loc()
+                if loc is None or not lo - 1e-9 * abs(hi - lo) <= loc <= hi + 1e-9 * abs(hi - lo):
+                    hidden.update({id(tick.label1), id(tick.label2)})
+    out = []
+    for t in fig.findobj(Text):
+        if not t.get_visible() or not t.get_text().strip() or id(t) in hidden:
+            continue
+        box = t.get_window_extent(renderer)
+        if box.x0 < canvas.x0 - 0.5 or box.y0 < canvas.y0 - 0.5 or box.x1 > canvas.x1 + 0.5 \
+                or box.y1 > canvas.y1 + 0.5:
+            out.append(t.get_text())
+    return out
+
+
 def _save(fig, path, dpi: int = 100) -> None:
     """Lay out, write atomically as PNG, and close."""
     from rcq.io import images as io
@@ -40,7 +72,7 @@ def contact_sheet(result, images: dict, path: str) -> None:
     rows = list(itertools.product(*(v for _, v in others))) or [()]
     by_values = {tuple(r["config"][n] for n, _ in result.params): r for r in result.records}
     ncol, nrow = len(first_vals), 2 * len(rows)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(2.2 * ncol, 2.3 * nrow), squeeze=False)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(2.6 * ncol, 2.6 * nrow), squeeze=False)
     for ri, rest in enumerate(rows):
         for ci, fv in enumerate(first_vals):
             values = (fv,) + tuple(rest)
@@ -50,13 +82,16 @@ def contact_sheet(result, images: dict, path: str) -> None:
             label = f"{first_name}={fv}"
             if rest:
                 label += "\n" + ", ".join(f"{n}={v}" for (n, _), v in zip(others, rest, strict=True))
-            ax.set_title(f"{label}\n{rec['seconds']:.3f} s", fontsize=7)
+            ax.set_title(_wrap(f"{label}\n{rec['seconds']:.3f} s", 26), fontsize=8)
             dax = axes[2 * ri + 1, ci]
             if ci > 0:
                 prev = (first_vals[ci - 1],) + tuple(rest)
                 d = np.abs(images[values][..., :3].astype(np.float64) - images[prev][..., :3])
-                dax.imshow(np.clip(d.max(axis=-1) * 32, 0, 1), cmap="magma", vmin=0, vmax=1)
-                dax.set_title(f"|diff| max {d.max():.3g}", fontsize=7)
+                im = dax.imshow(d.max(axis=-1) * 255, cmap="magma", vmin=0, vmax=8)
+                cb = fig.colorbar(im, ax=dax, fraction=0.046, pad=0.03)
+                cb.ax.tick_params(labelsize=7)
+                cb.set_label("|diff| (1/255)", fontsize=7)
+                dax.set_title(f"vs {first_vals[ci - 1]}: max {d.max() * 255:.3g}/255", fontsize=8)
             for a in (ax, dax):
                 a.set_xticks([])
                 a.set_yticks([])
@@ -82,15 +117,19 @@ def error_vs_bits_plot(curves: dict, path: str) -> None:
     _save(fig, path, dpi=100)
 
 
-def image_strip(images, titles, path: str, columns: int | None = None, linear=None) -> None:
-    """A grid of images with titles; ``linear[i]``: show image i as is (no sRGB)."""
+def image_strip(images, titles, path: str, columns: int | None = None, linear=None, scales=None) -> None:
+    """A grid of images with titles; ``linear[i]``: show image i as is (no sRGB);
+    ``scales[i] = (vmax, label)``: image i is a difference, drawn as its largest channel in a colour map
+    from 0 to ``vmax`` with a colour bar labelled ``label`` (its unit)."""
     from rcq.io import images as io
 
     plt = _plt()
     n = len(images)
     columns = columns or n
     rows = (n + columns - 1) // columns
-    fig, axes = plt.subplots(rows, columns, figsize=(2.4 * columns, 2.5 * rows), squeeze=False)
+    # Cells taller than wide: a square image fills the width and its title has room above it (with cells
+    # as wide as tall, tight_layout leaves the title of an aspect-locked axes outside the canvas).
+    fig, axes = plt.subplots(rows, columns, figsize=(3.0 * columns, 3.0 * rows + 0.9), squeeze=False)
     for k, ax in enumerate(axes.ravel()):
         ax.set_xticks([])
         ax.set_yticks([])
@@ -98,12 +137,29 @@ def image_strip(images, titles, path: str, columns: int | None = None, linear=No
             ax.axis("off")
             continue
         img = images[k]
-        if linear is not None and linear[k]:
+        scale = scales[k] if scales is not None else None
+        if scale is not None:
+            vmax, label = scale
+            d = np.asarray(img, dtype=np.float64)
+            im = ax.imshow(d.max(axis=-1) if d.ndim == 3 else d, cmap="magma", vmin=0, vmax=vmax)
+            cb = fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03)
+            cb.ax.tick_params(labelsize=8)
+            cb.set_label(label, fontsize=8)
+        elif linear is not None and linear[k]:
             ax.imshow(np.clip(img, 0, 1))
         else:
             ax.imshow(io.srgb8(img))
-        ax.set_title(titles[k], fontsize=7)
+        ax.set_title(_wrap(titles[k], 30), fontsize=10)
     _save(fig, path, dpi=90)
+
+
+def _log_ticks(axis, values) -> None:
+    """Major ticks at ``values`` with plain labels, no minor labels (they overlapped on short log axes)."""
+    from matplotlib.ticker import FixedLocator, NullFormatter
+
+    axis.set_major_locator(FixedLocator(list(values)))
+    axis.set_major_formatter(lambda x, pos: f"{x:g}")
+    axis.set_minor_formatter(NullFormatter())
 
 
 def speed_vs_error_plot(rows, path: str) -> None:
@@ -117,7 +173,8 @@ def speed_vs_error_plot(rows, path: str) -> None:
             continue
         ax.loglog([p[0] for p in pts], [p[1] for p in pts], marker, label=method)
         for s, e, label in pts:
-            ax.annotate(label, (s, e), fontsize=6, xytext=(3, 3), textcoords="offset points")
+            ax.annotate(label, (s, e), fontsize=7, xytext=(0, 6), textcoords="offset points", ha="center")
+    ax.margins(x=0.12, y=0.15)
     for target in (1e-2, 1e-3):
         ax.axhline(target, color="grey", lw=0.6, ls=":")
     ax.set_xlabel("seconds per image (after warm-up)")
@@ -128,13 +185,13 @@ def speed_vs_error_plot(rows, path: str) -> None:
 
 
 def t_image_plot(t_img, path: str, title: str) -> None:
-    """The per-pixel Welch t image, diverging colours clipped at |t| = 5."""
+    """The per-pixel Welch t image, diverging colours clipped at |t| = 5; the verdict, wrapped, above."""
 
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(4.5, 4.2))
+    fig, ax = plt.subplots(figsize=(5.2, 5.4))
     im = ax.imshow(np.clip(t_img, -5, 5), cmap="RdBu_r", vmin=-5, vmax=5)
-    fig.colorbar(im, ax=ax, shrink=0.8, label="t (raycast - volpath)")
-    ax.set_title(title[:90] + ("..." if len(title) > 90 else ""), fontsize=6)
+    fig.colorbar(im, ax=ax, shrink=0.8, label="Welch t (raycast - volpath), clipped at |t| = 5")
+    ax.set_title(_wrap(title, 62), fontsize=8)
     ax.set_xticks([])
     ax.set_yticks([])
     _save(fig, path, dpi=100)
@@ -159,6 +216,7 @@ def rate_error_plot(rates, curves: dict, path: str) -> None:
     fig, ax = plt.subplots(figsize=(5, 3.2))
     for name, errs in curves.items():
         ax.loglog(rates, errs, "o-", label=name)
+    _log_ticks(ax.xaxis, rates)
     ax.set_xlabel("samples per voxel f")
     ax.set_ylabel("RMSE against post at f = 64")
     ax.grid(True, which="both", alpha=0.3)

@@ -105,11 +105,12 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
         img = _render(scene_path, fog12, order="pre", samples_per_voxel=f, storage_bits=12, accumulation_bits=b)
         d = np.abs(img - ref)
         imgs.append(img)
-        diffs.append(np.clip(d / (8 * LSB), 0, 1))  # 8 LSB -> white
+        diffs.append(d / LSB)  # in 8-bit LSBs, drawn with a colour bar
         stats.append({"bits": b, "max_lsb": float(d.max() / LSB), "mean_lsb": float(d.mean() / LSB)})
-    image_strip(imgs + diffs, [f"buffer {b} bits" for b in sizes] + [f"|diff| x32, {b} bits" for b in sizes],
-                os.path.join(out_dir, "fig12_13_buffers.png"), columns=len(sizes), linear=[False] * len(sizes) +
-                [True] * len(sizes))
+    image_strip(imgs + diffs, [f"buffer {b} bits" for b in sizes] + [f"|diff| against float, {b} bits"
+                                                                       for b in sizes],
+                os.path.join(out_dir, "fig12_13_buffers.png"), columns=len(sizes),
+                scales=[None] * len(sizes) + [(8.0, "|diff| (8-bit LSBs)")] * len(sizes))
     results["fig12_13"] = stats
     progress("figs. 12-13: buffer sizes " + ", ".join(f"{s['bits']}: {s['max_lsb']:.1f}" for s in stats)
              + " LSB max error")
