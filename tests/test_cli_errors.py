@@ -1,0 +1,95 @@
+"""Each row of the README's table of errors and exit codes, run as written."""
+
+import contextlib
+import io as _io
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rcq import cli
+from tests.conftest import scene_path
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+
+
+def _rows():
+    text = README.read_text()
+    table = text.split("<!-- cli-errors -->", 1)[1].split("<!-- /cli-errors -->", 1)[0]
+    rows = []
+    for line in table.strip().splitlines()[2:]:
+        cells = [c.strip() for c in line.strip().strip("|").split(" | ")]
+        case, example, code, begins = cells
+        rows.append((case, example.strip("`"), int(code), begins.strip("`")))
+    return rows
+
+
+ROWS = _rows()
+
+
+def test_the_table_covers_every_exit_code():
+    assert {code for _, _, code, _ in ROWS} == {1, 2, 130}
+    assert len(ROWS) >= 20
+
+
+def _argv(example: str, tmp_path) -> list[str]:
+    words = shlex.split(example)
+    assert words[0] == "rcq"
+    garbage = tmp_path / "garbage.xml"
+    garbage.write_bytes(b"\x00\xff<scene" + os.urandom(200))
+    out = []
+    for w in words[1:]:
+        if w in ("x.exr", "out.png", "out/noext"):
+            w = str(tmp_path / w)
+        elif w == "DIR":
+            w = str(tmp_path / "dir")
+        elif w == "GARBAGE":
+            w = str(garbage)
+        elif w == "DEMO_SWEEP":
+            w = str(tmp_path / "demo_sweep")
+            assert cli.main(["sweep", scene_path("demo.xml"), "--param", "f=1,2", "-D", "res=8", "--spp", "1",
+                             "-o", w]) == 0
+        out.append(w)
+    return out
+
+
+@pytest.mark.parametrize("case,example,code,begins", [r for r in ROWS if r[2] != 130], ids=lambda x: str(x)[:40])
+def test_readme_error_row(case, example, code, begins, tmp_path):
+    argv = _argv(example, tmp_path)
+    before = {p for p in tmp_path.rglob("*")}
+    err, out = _io.StringIO(), _io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+        rc = cli.main(argv)
+    assert rc == code, (example, err.getvalue())
+    if code == 1:
+        assert out.getvalue().strip().splitlines()[-1].startswith("FAIL: raycast and volpath disagree")
+        return
+    lines = err.getvalue().strip().splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(begins), (lines[0], begins)
+    # Refused before anything was written (the demo sweep set up for the row is the test's own).
+    assert {p for p in tmp_path.rglob("*")} == before, case
+
+
+def test_readme_interrupt_row(tmp_path):
+    (_, example, code, begins), = [r for r in ROWS if r[2] == 130]
+    argv = _argv(example, tmp_path)
+    proc = subprocess.Popen([sys.executable, "-m", "rcq.cli", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=tmp_path)
+    # Interrupt once the study has started its first section (its folder exists).
+    deadline = time.time() + 60
+    while not (tmp_path / "dir" / ".sections").is_dir() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    lines = err.strip().splitlines()
+    assert lines == [begins], err
+    assert not re.search("Traceback", err)
