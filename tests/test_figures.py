@@ -83,7 +83,7 @@ def test_every_figure_fits_its_canvas(tmp_path, drawn, rng):
         assert fig["overflow"] == [], f"{name}: text outside the canvas: {fig['overflow']}"
         for boxes in fig["xticks"]:  # neighbouring tick labels of one axis do not overlap
             boxes = sorted(boxes, key=lambda b: b.x0)
-            for left, right in zip(boxes, boxes[1:]):
+            for left, right in zip(boxes, boxes[1:], strict=False):
                 assert left.x1 <= right.x0 + 0.5, f"{name}: tick labels overlap"
         assert (tmp_path / name).stat().st_size > 1000
     # The verdict is shown whole (wrapped), not cut off.

@@ -1,0 +1,48 @@
+"""Progress bars: drawn (tqdm, on stderr) where enabled, absent on a pipe and under --quiet."""
+
+from rcq import cli
+from rcq.analysis import progress
+from rcq.analysis.sweep import parse_param, run_sweep
+from tests.conftest import scene_path
+
+
+def test_sweep_draws_a_bar_per_render_when_enabled(tmp_path, capsys):
+    progress.configure(True)
+    try:
+        run_sweep(scene_path("iso.xml"), [parse_param("samples_per_voxel=1,2,4")], str(tmp_path / "sw"),
+                  defines={"res": "8"}, progress=progress.say)
+    finally:
+        progress.configure(False)
+    captured = capsys.readouterr()
+    assert "sweep" in captured.err and "3/3" in captured.err  # the bar, with its count
+    assert "[3/3]" in captured.out  # the lines, on stdout, not torn by the bar
+
+
+def test_counting_bar_steps_per_render(capsys):
+    from rcq.io.scene import load_scene, render
+
+    scene = load_scene(scene_path("absorb.xml"), res="4", spp="1")
+    progress.configure(True)
+    try:
+        with progress.counting("section") as bar:
+            for _ in range(3):
+                render(scene)
+            assert bar.n == 3
+            with progress.bar(5, "inner") as inner:  # a bar inside a bar stays silent
+                inner.update(5)
+    finally:
+        progress.configure(False)
+    err = capsys.readouterr().err
+    assert "section" in err and "inner" not in err
+
+
+def test_no_bar_on_a_pipe_and_quiet_prints_only_the_summary(tmp_path, capsys):
+    argv = ["sweep", scene_path("iso.xml"), "--param", "samples_per_voxel=1,2", "-D", "res=8", "-o",
+            str(tmp_path / "sw")]
+    assert cli.main(argv) == 0  # stderr is captured here: not a terminal
+    captured = capsys.readouterr()
+    assert captured.err == "" and "[2/2]" in captured.out
+    assert cli.main(argv + ["-q", "--fresh"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and captured.out.strip().splitlines() == [
+        f"2 renders -> {tmp_path / 'sw'}/results.json, results.csv, contact_sheet.png"]
