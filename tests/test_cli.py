@@ -56,3 +56,40 @@ def test_old_libllvm_is_refused_before_it_can_abort(tmp_path):
     proc = _run_cli(old, tmp_path)
     assert proc.returncode == 2, proc.stderr  # not -6 (SIGABRT)
     assert "libLLVM 15" in proc.stderr and "apt-get install libllvm19" in proc.stderr
+
+
+def test_render_sets_options_the_xml_does_not_expose_and_threads(tmp_path, capsys):
+    import drjit as dr
+
+    out = tmp_path / "f.exr"
+    threads = dr.thread_count()
+    try:
+        rc = cli.main(["render", scene_path("absorb.xml"), "-o", str(out), "-D", "res=16", "--spp", "1",
+                       "--raycast", "samples_per_voxel=0.5", "--raycast", "termination=0", "-t", "1"])
+        assert rc == 0 and dr.thread_count() == 1
+    finally:
+        dr.set_thread_count(threads)
+    scene = load_scene(scene_path("absorb.xml"), res=16)
+    scene.integrator().set_options(samples_per_voxel=0.5, termination=0.0)
+    np.testing.assert_array_equal(io.read_exr(str(out)), render(scene, spp=1, seed=0))
+    plain = render(load_scene(scene_path("absorb.xml"), res=16), spp=1, seed=0)
+    assert np.abs(io.read_exr(str(out)) - plain).max() > 1e-4  # the option did change the image
+    # On a scene whose integrator is not raycast, --raycast is refused in one line.
+    rc = cli.main(["render", scene_path("absorb.xml"), "-o", str(out), "-D", "res=8", "-D", "integrator=volpath",
+                   "--raycast", "samples_per_voxel=4"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--raycast sets options of the raycast integrator" in err and err.count("\n") == 1
+
+
+def test_mitsuba_messages_keep_their_header_on_one_line():
+    text = "[parser.cpp:111] Found unused parameters:\n  - $nosuch=3\n  - $other=4"
+    assert cli._friendly(RuntimeError(text)) == "Found unused parameters: - $nosuch=3 - $other=4"
+
+
+def test_spp_replaces_a_scene_sample_count_of_zero(tmp_path):
+    out = tmp_path / "z.exr"
+    assert cli.main(["render", scene_path("absorb.xml"), "-o", str(out), "-D", "res=8", "-D", "spp=0"]) == 2
+    assert not out.exists()
+    assert cli.main(["render", scene_path("absorb.xml"), "-o", str(out), "-D", "res=8", "-D", "spp=0",
+                     "--spp", "2"]) == 0
+    assert io.read_exr(str(out)).shape[:2] == (8, 8)

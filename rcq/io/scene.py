@@ -149,8 +149,7 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
         if ours is exc:
             raise
         raise ours from exc
-    check_scene(scene)
-    return scene
+    return scene  # its film and sample count are checked by render (a --spp may replace a sample count of 0)
 
 
 def _resized(path: str, size: int) -> str:
