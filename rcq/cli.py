@@ -104,6 +104,8 @@ def cmd_render(args) -> int:
     out = args.output
     if not out.lower().endswith(".exr"):
         raise OptionError(f"-o must name an .exr file (got {out!r}; a .png is written beside it)")
+    if os.path.isdir(out):
+        raise OptionError(f"-o names a folder ({out!r}); give an .exr file name")
     _start(args)
     opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
     scene = load_scene_with(_scene_file(args.scene), _defines(args.define))

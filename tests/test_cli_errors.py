@@ -49,6 +49,9 @@ def _argv(example: str, tmp_path) -> list[str]:
             w = str(tmp_path / w)
         elif w == "DIR":
             w = str(tmp_path / "dir")
+        elif w == "FOLDER.exr":
+            w = str(tmp_path / "folder.exr")
+            os.makedirs(w, exist_ok=True)
         elif w == "GARBAGE":
             w = str(garbage)
         elif w == "DEMO_SWEEP":
