@@ -109,7 +109,8 @@ def error_vs_bits_plot(curves: dict, path: str) -> None:
         ax.semilogy(c["bits"], np.maximum(c["max"], 1e-6), "o-", label=f"max, {name}")
         ax.semilogy(c["bits"], np.maximum(c["mean"], 1e-6), "s--", label=f"mean, {name}")
     ax.axhline(1.0, color="grey", lw=0.8)
-    ax.text(ax.get_xlim()[0], 1.1, "1 LSB", color="grey", fontsize=8)
+    ax.annotate("1 LSB", xy=(1.0, 1.0), xycoords=("axes fraction", "data"), xytext=(-4, 3),
+                textcoords="offset points", ha="right", color="grey", fontsize=8)
     ax.set_xlabel("accumulation buffer bits")
     ax.set_ylabel("error against float (8-bit LSBs)")
     ax.legend(fontsize=7)
