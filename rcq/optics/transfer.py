@@ -39,10 +39,11 @@ from rcq.errors import OptionError
 
 def _check_unit(name: str, values) -> np.ndarray:
     arr = np.asarray(values, dtype=np.float64)
+    shown = arr.tolist() if arr.ndim else float(arr)  # a list, not a NumPy repr cut over lines
     if not np.all(np.isfinite(arr)):
-        raise OptionError(f"transfer function: '{name}' must be finite (got {values!r})")
+        raise OptionError(f"transfer function: '{name}' must be finite (got {shown})")
     if np.any(arr < 0) or np.any(arr > 1):
-        raise OptionError(f"transfer function: '{name}' must lie in [0, 1] (got {values!r})")
+        raise OptionError(f"transfer function: '{name}' must lie in [0, 1] (got {shown})")
     return arr
 
 

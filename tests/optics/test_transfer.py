@@ -95,3 +95,27 @@ def test_json_round_trip():
         from_json({"type": "spline"})
     with pytest.raises(OptionError, match="lacks"):
         from_json({"type": "window", "lo": 1})
+
+
+def test_range_errors_name_the_row_the_channel_and_the_value(rng):
+    import pytest
+
+    from rcq.errors import OptionError
+    from rcq.optics.transfer import LinearTF, WindowTF
+
+    pts = [[0.0, 0, 0, 0, 0], [0.5, 0.2, 0.3, 0.4, 0.5], [1.0, 1, 1, 1, 1]]
+    row, col = int(rng.integers(0, 3)), int(rng.integers(1, 5))
+    bad = [list(p) for p in pts]
+    bad[row][col] = 1.5
+    name = ("r", "g", "b", "alpha")[col - 1]
+    with pytest.raises(OptionError) as info:
+        LinearTF(bad)
+    msg = str(info.value)
+    assert msg == (f"transfer function: control point {row + 1} (value {pts[row][0]:g}): {name} must lie in "
+                   "[0, 1] (got 1.5)")
+    bad[row][col] = float("nan")
+    with pytest.raises(OptionError, match=f"control point {row + 1} .*{name} must be finite"):
+        LinearTF(bad)
+    with pytest.raises(OptionError) as info:  # colours: a plain list, on one line
+        WindowTF(0.0, 1.0, color=(2.0, 0.0, 0.0))
+    assert "\n" not in str(info.value) and "[2.0, 0.0, 0.0]" in str(info.value)
