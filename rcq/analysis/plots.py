@@ -173,8 +173,9 @@ def speed_vs_error_plot(rows, path: str) -> None:
         if not pts:
             continue
         ax.loglog([p[0] for p in pts], [p[1] for p in pts], marker, label=method)
-        for s, e, label in pts:
-            ax.annotate(label, (s, e), fontsize=7, xytext=(0, 6), textcoords="offset points", ha="center")
+        for k, (s, e, label) in enumerate(pts):  # above and below in turn: close points keep their labels apart
+            ax.annotate(label, (s, e), fontsize=7, xytext=(0, 6) if k % 2 == 0 else (0, -7),
+                        va="bottom" if k % 2 == 0 else "top", textcoords="offset points", ha="center")
     ax.margins(x=0.12, y=0.15)
     for target in (1e-2, 1e-3):
         ax.axhline(target, color="grey", lw=0.6, ls=":")
