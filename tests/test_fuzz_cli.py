@@ -179,3 +179,9 @@ def test_fuzz_cli_subprocess(tmp_path):
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("rcq: error: "), (argv, proc.stderr)
         assert not os.path.exists(out), argv  # refused before anything was written
+    # And a run that succeeds leaves stderr empty (no stray warnings from Mitsuba or Dr.Jit).
+    for argv in (["render", "absorb", "-D", "res=8", "-t", "1", "-o", str(tmp_path / "ok.exr")],
+                 ["sweep", "iso", "--param", "samples_per_voxel=1,2", "-D", "res=8", "-o", str(tmp_path / "ok")]):
+        proc = subprocess.run([sys.executable, "-m", "rcq.cli", *argv], capture_output=True, text=True,
+                              timeout=120, cwd=tmp_path)
+        assert proc.returncode == 0 and proc.stderr == "", (argv, proc.stderr)
