@@ -46,3 +46,30 @@ def test_no_bar_on_a_pipe_and_quiet_prints_only_the_summary(tmp_path, capsys):
     captured = capsys.readouterr()
     assert captured.err == "" and captured.out.strip().splitlines() == [
         f"2 renders -> {tmp_path / 'sw'}/results.json, results.csv, contact_sheet.png"]
+
+
+def test_a_terminal_gets_a_bar(tmp_path):
+    """stderr on a pseudo-terminal (of no reported size, as in CI): the bar is drawn there."""
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "rcq.cli", "sweep", scene_path("iso.xml"), "--param",
+                             "samples_per_voxel=1,2,4", "-D", "res=64", "-o", str(tmp_path / "sw")],
+                            stdout=subprocess.DEVNULL, stderr=slave, cwd=tmp_path)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not chunk:
+            break
+        seen += chunk
+    assert proc.wait(timeout=120) == 0
+    os.close(master)
+    text = seen.decode(errors="replace")
+    assert "sweep:" in text and "/3 [" in text and "render/s" in text, text

@@ -11,6 +11,7 @@ which keeps them from tearing a bar that is being drawn.
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 
 _enabled = False
@@ -31,8 +32,14 @@ class _Bar:
         global _open
         from tqdm import tqdm
 
+        try:
+            sized = os.get_terminal_size(sys.stderr.fileno()).columns > 0
+        except (OSError, ValueError, AttributeError):
+            sized = False
+        # A terminal that reports no size (a bare pty) gets 80x24: tqdm would draw nothing.
+        width = {"dynamic_ncols": True} if sized else {"ncols": 80, "nrows": 24}
         self._tqdm = tqdm(total=total, desc=desc, unit=unit, disable=not _enabled or _open > 0, file=sys.stderr,
-                          leave=False, dynamic_ncols=True)
+                          leave=False, **width)
         _open += 1
         self._closed = False
 
