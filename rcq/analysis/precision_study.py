@@ -29,8 +29,9 @@ import os
 
 import numpy as np
 
+from rcq.errors import SceneError
 from rcq.io import images as io
-from rcq.io.scene import load_scene, render
+from rcq.io.scene import load_scene, render, scene_defaults
 
 LSB = 1.0 / 255.0
 
@@ -52,6 +53,15 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
                   progress=print) -> dict:
     from rcq.analysis.plots import error_vs_bits_plot, image_strip
 
+    declared = scene_defaults(scene_path)
+    if "fog" not in declared:
+        raise SceneError(f"precision: scene {os.path.basename(scene_path)!r} has no <default name='fog'> (the fog "
+                         f"opacity per voxel it varies), as scenes/fog.xml has; its defaults: "
+                         f"{', '.join(declared) or 'none'}")
+    if not 0.5 <= f <= 64:
+        from rcq.errors import OptionError
+
+        raise OptionError(f"precision: --samples-per-voxel must lie in [0.5, 64] (got {f:g})")
     os.makedirs(out_dir, exist_ok=True)
     results: dict = {"scene": scene_path, "f": f, "unit": "8-bit LSB (1/255)"}
 
@@ -95,11 +105,12 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
         img = _render(scene_path, fog12, order="pre", samples_per_voxel=f, storage_bits=12, accumulation_bits=b)
         d = np.abs(img - ref)
         imgs.append(img)
-        diffs.append(np.clip(d / (8 * LSB), 0, 1))  # 8 LSB -> white
+        diffs.append(d / LSB)  # in 8-bit LSBs, drawn with a colour bar
         stats.append({"bits": b, "max_lsb": float(d.max() / LSB), "mean_lsb": float(d.mean() / LSB)})
-    image_strip(imgs + diffs, [f"buffer {b} bits" for b in sizes] + [f"|diff| x32, {b} bits" for b in sizes],
-                os.path.join(out_dir, "fig12_13_buffers.png"), columns=len(sizes), linear=[False] * len(sizes) +
-                [True] * len(sizes))
+    image_strip(imgs + diffs, [f"buffer {b} bits" for b in sizes] + [f"|diff| against float, {b} bits"
+                                                                       for b in sizes],
+                os.path.join(out_dir, "fig12_13_buffers.png"), columns=len(sizes),
+                scales=[None] * len(sizes) + [(8.0, "|diff| (8-bit LSBs)")] * len(sizes))
     results["fig12_13"] = stats
     progress("figs. 12-13: buffer sizes " + ", ".join(f"{s['bits']}: {s['max_lsb']:.1f}" for s in stats)
              + " LSB max error")

@@ -1,0 +1,75 @@
+"""Progress bars: drawn (tqdm, on stderr) where enabled, absent on a pipe and under --quiet."""
+
+from rcq import cli
+from rcq.analysis import progress
+from rcq.analysis.sweep import parse_param, run_sweep
+from tests.conftest import scene_path
+
+
+def test_sweep_draws_a_bar_per_render_when_enabled(tmp_path, capsys):
+    progress.configure(True)
+    try:
+        run_sweep(scene_path("iso.xml"), [parse_param("samples_per_voxel=1,2,4")], str(tmp_path / "sw"),
+                  defines={"res": "8"}, progress=progress.say)
+    finally:
+        progress.configure(False)
+    captured = capsys.readouterr()
+    assert "sweep" in captured.err and "3/3" in captured.err  # the bar, with its count
+    assert "[3/3]" in captured.out  # the lines, on stdout, not torn by the bar
+
+
+def test_counting_bar_steps_per_render(capsys):
+    from rcq.io.scene import load_scene, render
+
+    scene = load_scene(scene_path("absorb.xml"), res="4", spp="1")
+    progress.configure(True)
+    try:
+        with progress.counting("section") as bar:
+            for _ in range(3):
+                render(scene)
+            assert bar.n == 3
+            with progress.bar(5, "inner") as inner:  # a bar inside a bar stays silent
+                inner.update(5)
+    finally:
+        progress.configure(False)
+    err = capsys.readouterr().err
+    assert "section" in err and "inner" not in err
+
+
+def test_no_bar_on_a_pipe_and_quiet_prints_only_the_summary(tmp_path, capsys):
+    argv = ["sweep", scene_path("iso.xml"), "--param", "samples_per_voxel=1,2", "-D", "res=8", "-o",
+            str(tmp_path / "sw")]
+    assert cli.main(argv) == 0  # stderr is captured here: not a terminal
+    captured = capsys.readouterr()
+    assert captured.err == "" and "[2/2]" in captured.out
+    assert cli.main(argv + ["-q", "--fresh"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and captured.out.strip().splitlines() == [
+        f"2 renders -> {tmp_path / 'sw'}/results.json, results.csv, contact_sheet.png"]
+
+
+def test_a_terminal_gets_a_bar(tmp_path):
+    """stderr on a pseudo-terminal (of no reported size, as in CI): the bar is drawn there."""
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "rcq.cli", "sweep", scene_path("iso.xml"), "--param",
+                             "samples_per_voxel=1,2,4", "-D", "res=64", "-o", str(tmp_path / "sw")],
+                            stdout=subprocess.DEVNULL, stderr=slave, cwd=tmp_path)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not chunk:
+            break
+        seen += chunk
+    assert proc.wait(timeout=120) == 0
+    os.close(master)
+    text = seen.decode(errors="replace")
+    assert "sweep:" in text and "/3 [" in text and "render/s" in text, text
