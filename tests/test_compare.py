@@ -48,7 +48,7 @@ def test_compare_passes_and_catches_a_wrong_raycaster(tmp_path, capsys):
     assert cli.main(["compare", scene_path("absorb.xml"), "-o", str(out), "--quick", "--res", "24"]) == 0
     text = capsys.readouterr().out
     assert "PASS" in text and "time to RMSE 0.001" in text
-    res = json.load(open(out / "compare.json"))
+    res = json.load(open(out / "compare.json", encoding="utf-8"))
     assert res["agreement"]["passed"]
     assert res["reference_vs_exact"]["rmse"] < 1e-6
     for name in ("t_image.png", "speed_vs_error.png", "compare.csv"):
@@ -59,7 +59,7 @@ def test_compare_passes_and_catches_a_wrong_raycaster(tmp_path, capsys):
     rc = cli.main(["compare", scene_path("absorb.xml"), "-o", str(bad), "--quick", "--res", "24",
                    "--raycast", "opacity_correction=false", "--raycast", "samples_per_voxel=4"])
     assert rc == 1 and "FAIL" in capsys.readouterr().out
-    assert json.load(open(bad / "compare.json"))["agreement"]["p_mean"] < 1e-6
+    assert json.load(open(bad / "compare.json", encoding="utf-8"))["agreement"]["p_mean"] < 1e-6
 
 
 def test_compare_refuses_what_volpath_cannot_render(tmp_path, capsys):
@@ -85,7 +85,7 @@ def _without_res(folder, size=40):
     import os
     import shutil
 
-    text = open(scene_path("absorb.xml")).read()
+    text = open(scene_path("absorb.xml"), encoding="utf-8").read()
     text = text.replace('    <default name="res" value="64"/>\n', "").replace("$res", str(size))
     assert "res" not in [line.split('"')[1] for line in text.splitlines() if "<default" in line]
     os.makedirs(folder / "data", exist_ok=True)
@@ -99,7 +99,7 @@ def test_compare_reaches_the_film_of_a_scene_without_res(tmp_path, capsys):
     out = tmp_path / "cmp"
     rc = cli.main(["compare", scene, "-o", str(out), "--quick", "--res", "16"])
     assert rc == 0, capsys.readouterr().err
-    res = json.load(open(out / "compare.json"))
+    res = json.load(open(out / "compare.json", encoding="utf-8"))
     assert res["key"]["film"] == [16, 16] and res["key"]["defines"] == {}  # the film set directly
     assert res["key"]["files"]["data/absorb.vol"] != "missing"
     assert res["agreement"]["passed"]

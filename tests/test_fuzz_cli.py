@@ -40,7 +40,7 @@ AN_XML = ("<scene version='3.0.0'><default name='res' value='8'/><integrator typ
 def _user_scene(folder: str, kind: int, junk: str) -> str:
     """A scene file of the user's: absorb.xml and its grid, mutated in one of several ways."""
     os.makedirs(os.path.join(folder, "data"), exist_ok=True)
-    text = open(scene_path("absorb.xml")).read()
+    text = open(scene_path("absorb.xml"), encoding="utf-8").read()
     shutil.copy(scene_path("data/absorb.vol"), os.path.join(folder, "data", "absorb.vol"))
     path = os.path.join(folder, "mine.xml")
     if kind == 0:
@@ -63,7 +63,7 @@ def _user_scene(folder: str, kind: int, junk: str) -> str:
         text = junk
     elif kind == 8:
         text = text.replace('<default name="spp" value="4"/>', f'<default name="spp" value="{len(junk) % 3}"/>')
-    with open(path, "w") as fh:
+    with open(path, "w", encoding="utf-8") as fh:
         fh.write(text)
     return path
 

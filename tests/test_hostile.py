@@ -24,7 +24,7 @@ def _scene_with(tmp_path, data=None, raw=None):
         vol.write_bytes(raw)
     else:
         write_vol(str(vol), data)
-    xml = open(scene_path("absorb.xml")).read().replace("data/absorb.vol", str(vol))
+    xml = open(scene_path("absorb.xml"), encoding="utf-8").read().replace("data/absorb.vol", str(vol))
     path = tmp_path / "s.xml"
     path.write_text(xml)
     return str(path)
@@ -89,7 +89,7 @@ def test_zero_and_negative_image_size(capsys):
 
 
 def test_unknown_raycast_option_in_xml(tmp_path, capsys):
-    xml = open(scene_path("layers.xml")).read().replace(
+    xml = open(scene_path("layers.xml"), encoding="utf-8").read().replace(
         '<float name="termination" value="0"/>', '<float name="terminaton" value="0"/>')
     path = tmp_path / "l.xml"
     path.write_text(xml)

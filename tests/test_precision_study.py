@@ -14,7 +14,7 @@ def test_precision_study_quick(tmp_path, capsys):
     for name in ("fig10_error_vs_bits.png", "fig10.csv", "fig11_fog_lsb.png", "fig12_13_buffers.png",
                  "sqrt_encoding.png", "sqrt.csv", "precision.json"):
         assert (out / name).stat().st_size > 100, name
-    res = json.load(open(out / "precision.json"))
+    res = json.load(open(out / "precision.json", encoding="utf-8"))
     for comp, c in res["fig10"]["curves"].items():
         # Error falls as bits rise (8 -> 24 bits), from several LSBs to far below one.
         assert c["max"][0] > 1.0 and c["max"][-1] < 0.01, comp

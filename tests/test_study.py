@@ -21,8 +21,8 @@ def test_quick_study(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "[8/8]" in printed  # progress, one line per experiment
     assert seconds < 180
-    res = json.load(open(out / "results.json"))
-    page = open(out / "index.html").read()
+    res = json.load(open(out / "results.json", encoding="utf-8"))
+    page = open(out / "index.html", encoding="utf-8").read()
     # Every section, every claim row.
     assert list(res["sections"]) == list(SECTIONS)
     for key, sec in res["sections"].items():
@@ -60,16 +60,17 @@ def test_quick_study(tmp_path, capsys):
     assert cli.main(["study", "-o", str(out), "--quick"]) == 0
     printed = capsys.readouterr().out
     assert printed.count("done before, kept") == len(SECTIONS)
-    again = json.load(open(out / "results.json"))
+    again = json.load(open(out / "results.json", encoding="utf-8"))
     assert abs(again["seconds"] - sum(res["section_seconds"].values())) < 1e-6 and again["seconds"] > 5
-    assert re.search(r"computed in [1-9]\d* s", open(out / "index.html").read())
+    assert re.search(r"computed in [1-9]\d* s", open(out / "index.html", encoding="utf-8").read())
     # A checkpoint made by another rcq (its key differs) is redone, and the line says why.
     ckpt = out / ".sections" / "thin_window-quick.json"
-    saved = json.load(open(ckpt))
+    saved = json.load(open(ckpt, encoding="utf-8"))
     saved["key"]["rcq"] = "0.0.0-other"
     saved["section"]["numbers"]["pre_max"] = 123.0
-    json.dump(saved, open(ckpt, "w"))
+    json.dump(saved, open(ckpt, "w", encoding="utf-8"))
     assert cli.main(["study", "-o", str(out), "--quick"]) == 0
     printed = capsys.readouterr().out
     assert printed.count("done before, kept") == len(SECTIONS) - 1 and "redone: rcq changed" in printed
-    assert json.load(open(out / "results.json"))["sections"]["thin_window"]["numbers"]["pre_max"] == 0.0
+    res = json.load(open(out / "results.json", encoding="utf-8"))
+    assert res["sections"]["thin_window"]["numbers"]["pre_max"] == 0.0

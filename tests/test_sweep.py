@@ -17,7 +17,7 @@ def test_sweep_writes_everything_and_resumes(tmp_path, capsys):
     assert cli.main(argv) == 0
     printed = capsys.readouterr().out
     assert "[1/6]" in printed and "[6/6]" in printed  # progress, one line per render
-    rec = json.load(open(out / "results.json"))
+    rec = json.load(open(out / "results.json", encoding="utf-8"))
     assert len(rec["records"]) == 6
     names = {r["name"] for r in rec["records"]}
     for name in names:
@@ -30,7 +30,7 @@ def test_sweep_writes_everything_and_resumes(tmp_path, capsys):
         b = io.read_exr(str(out / f"{r['diff_to']}.exr"))
         assert abs(np.abs(a - b).max() - r["max_abs_diff"]) < 1e-6
         assert (out / f"diff_{r['name']}.png").is_file()
-    rows = list(csv.DictReader(open(out / "results.csv")))
+    rows = list(csv.DictReader(open(out / "results.csv", encoding="utf-8")))
     assert len(rows) == 6 and {"samples_per_voxel", "order", "seconds", "max_abs_diff"} <= set(rows[0])
     import matplotlib.image as mpimg
 
@@ -56,6 +56,6 @@ def test_sweep_errors_against_a_reference(tmp_path, capsys):
     argv = ["sweep", scene_path("iso.xml"), "--param", "order=post,preintegrated", "--param", "samples_per_voxel=1",
             "--reference", "samples_per_voxel=32", "--reference", "order=post", "-D", "res=24", "-o", str(out)]
     assert cli.main(argv) == 0
-    rec = {r["config"]["order"]: r for r in json.load(open(out / "results.json"))["records"]}
+    rec = {r["config"]["order"]: r for r in json.load(open(out / "results.json", encoding="utf-8"))["records"]}
     assert (out / "reference.exr").is_file()
     assert rec["preintegrated"]["rmse_vs_reference"] < rec["post"]["rmse_vs_reference"]

@@ -39,7 +39,7 @@ def test_another_scenes_folder_is_refused_and_fresh_replaces_it(tmp_path, capsys
     assert cli.main(iso + ["--fresh"]) == 0
     printed = capsys.readouterr().out
     assert "done before, kept" not in printed
-    rec = json.load(open(out / "results.json"))
+    rec = json.load(open(out / "results.json", encoding="utf-8"))
     assert rec["scene"].endswith("iso.xml")
     assert all(r["key"]["scene"] == "iso.xml" for r in rec["records"])
     # The same names as the demo sweep's, but iso's pixels: iso rendered alone gives the same image.
@@ -99,7 +99,7 @@ def test_changed_integrator_option_re_renders(tmp_path, capsys):
     argv = ["sweep", scene_path("iso.xml"), "--param", "samples_per_voxel=1,2", "-D", "res=12", "-o", str(out)]
     assert cli.main(argv) == 0
     capsys.readouterr()
-    rec = json.load(open(out / "samples_per_voxel-1.json"))
+    rec = json.load(open(out / "samples_per_voxel-1.json", encoding="utf-8"))
     assert '"samples_per_voxel": 1.0' in rec["key"]["integrator"]
     assert cli.main(argv + ["-D", "order=pre"]) == 0
     printed = capsys.readouterr().out

@@ -241,10 +241,11 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
                  "of the light (volpath unlimited depth vs max_depth=2)")
 
     bar.close()
-    with io.atomic_path(os.path.join(out_dir, "compare.json"), ".json") as tmp, open(tmp, "w") as fh:
+    with io.atomic_path(os.path.join(out_dir, "compare.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(result, fh, indent=2)
     cols = ["method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip"]
-    with io.atomic_path(os.path.join(out_dir, "compare.csv"), ".csv") as tmp, open(tmp, "w", newline="") as fh:
+    with io.atomic_path(os.path.join(out_dir, "compare.csv"), ".csv") as tmp, \
+             open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
         for r in rows:

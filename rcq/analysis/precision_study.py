@@ -43,7 +43,7 @@ def _render(scene_path, fog, spp=None, **opts):
 
 
 def _save_csv(path, header, rows):
-    with io.atomic_path(path, ".csv") as tmp, open(tmp, "w", newline="") as fh:
+    with io.atomic_path(path, ".csv") as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(header)
         w.writerows(rows)
@@ -130,6 +130,7 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
     results["sqrt"] = {"fog_opacity": thin, "rows": sq_rows}
     progress("sqrt encoding: " + ", ".join(f"{r[0]}: {r[2]:.2f}" for r in sq_rows) + " LSB mean error")
 
-    with io.atomic_path(os.path.join(out_dir, "precision.json"), ".json") as tmp, open(tmp, "w") as fh:
+    with io.atomic_path(os.path.join(out_dir, "precision.json"), ".json") as tmp, \
+             open(tmp, "w", encoding="utf-8") as fh:
         json.dump(results, fh, indent=2)
     return results

@@ -264,9 +264,11 @@ class Study:
         self.results["this_run_seconds"] = time.perf_counter() - self.t0
         self.results["seconds"] = sum(self.results.get("section_seconds", {}).values()) or \
             self.results["this_run_seconds"]
-        with io.atomic_path(os.path.join(self.out, "results.json"), ".json") as tmp, open(tmp, "w") as fh:
+        with io.atomic_path(os.path.join(self.out, "results.json"), ".json") as tmp, \
+                 open(tmp, "w", encoding="utf-8") as fh:
             json.dump(self.results, fh, indent=2, default=float)
-        with io.atomic_path(os.path.join(self.out, "index.html"), ".html") as tmp, open(tmp, "w") as fh:
+        with io.atomic_path(os.path.join(self.out, "index.html"), ".html") as tmp, \
+                 open(tmp, "w", encoding="utf-8") as fh:
             fh.write(render_html(self.results))
 
 
@@ -363,7 +365,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
         saved = None
         if os.path.isfile(ckpt):
             try:
-                with open(ckpt) as fh:
+                with open(ckpt, encoding="utf-8") as fh:
                     saved = json.load(fh)
             except (OSError, ValueError):
                 saved = None
@@ -379,7 +381,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
         with bars.counting(f"[{k}/{len(SECTIONS)}] {name}"):
             getattr(study, name)()
         seconds[name] = time.perf_counter() - t0
-        with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w") as fh:
+        with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
             json.dump({"key": key, "seconds": seconds[name], "section": study.results["sections"][name],
                        "claims": study.results["claims"][n_claims:]}, fh, default=float)
         # Reported once its checkpoint is on disk: a section announced done is never redone.

@@ -167,7 +167,7 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
         held = None
         if os.path.isfile(manifest):
             try:
-                with open(manifest) as fh:
+                with open(manifest, encoding="utf-8") as fh:
                     held = json.load(fh).get("scene")
             except (OSError, ValueError, AttributeError):
                 held = "(unreadable sweep.json)"
@@ -183,7 +183,7 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
                 if os.path.isfile(full) and n.endswith((".exr", ".png", ".json", ".csv")):
                     os.remove(full)
     os.makedirs(out_dir, exist_ok=True)
-    with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w") as fh:
+    with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump({"scene": here}, fh)
 
 
@@ -228,7 +228,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
             old = None
             if os.path.isfile(exr) and os.path.isfile(rec_path):
                 try:
-                    with open(rec_path) as fh:
+                    with open(rec_path, encoding="utf-8") as fh:
                         old = json.load(fh)
                 except (OSError, ValueError):
                     old = None
@@ -242,7 +242,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 io.write_png(os.path.join(out_dir, name + ".png"), img)
                 record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
                           "key_digest": digest(key)}
-                with io.atomic_path(rec_path, ".json") as tmp, open(tmp, "w") as fh:
+                with io.atomic_path(rec_path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
                     json.dump(record, fh, indent=2)
                 state = f"{warm:.3f} s (first {first:.3f} s)"
                 if old is not None:
@@ -289,12 +289,13 @@ def _add_differences(result: SweepResult, images: dict, combos, out_dir: str) ->
 
 
 def _write_tables(result: SweepResult, out_dir: str) -> None:
-    with io.atomic_path(os.path.join(out_dir, "results.json"), ".json") as tmp, open(tmp, "w") as fh:
+    with io.atomic_path(os.path.join(out_dir, "results.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(result.to_json(), fh, indent=2)
     names = [n for n, _ in result.params]
     cols = names + ["seconds", "first_s", "max_abs_diff", "mean_abs_diff", "pixels_over_1_255", "diff_to",
                     "rmse_vs_reference", "max_abs_vs_reference"]
-    with io.atomic_path(os.path.join(out_dir, "results.csv"), ".csv") as tmp, open(tmp, "w", newline="") as fh:
+    with io.atomic_path(os.path.join(out_dir, "results.csv"), ".csv") as tmp, \
+             open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
         for r in result.records:
