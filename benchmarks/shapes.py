@@ -18,24 +18,6 @@ import tempfile
 from common import BENCH_TF, git_rev, machine, save_json, sphere_density, volume_scene
 
 
-def _torus_obj(path, R=0.65, r=0.3, n=96, m=48):
-    import numpy as np
-
-    lines = []
-    for i in range(n):
-        for j in range(m):
-            u, v = 2 * np.pi * i / n, 2 * np.pi * j / m
-            lines.append(f"v {(R + r * np.cos(v)) * np.cos(u)} {r * np.sin(v)} {(R + r * np.cos(v)) * np.sin(u)}")
-    for i in range(n):
-        for j in range(m):
-            a, b = i * m + j + 1, ((i + 1) % n) * m + j + 1
-            c, d = ((i + 1) % n) * m + (j + 1) % m + 1, i * m + (j + 1) % m + 1
-            lines += [f"f {a} {b} {c}", f"f {a} {c} {d}"]
-    with open(path, "w", encoding="utf-8") as fh:
-        fh.write("\n".join(lines) + "\n")
-    return path
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=256)
@@ -48,6 +30,7 @@ def main(argv=None) -> int:
     import mitsuba as mi
 
     import rcq
+    from rcq.scenes import generate
 
     rcq.set_variant("llvm_ad_rgb")
     data = sphere_density(args.n)
@@ -55,7 +38,9 @@ def main(argv=None) -> int:
     folder = tempfile.mkdtemp(prefix="rcq-shapes-")
     shapes = {"cube (grid box)": {"type": "cube"}, "sphere": {"type": "sphere", "radius": 1.0},
               "torus mesh (27,648 triangles)": {"type": "obj",
-                                                "filename": _torus_obj(os.path.join(folder, "torus.obj"))}}
+                                                "filename": generate.torus_obj(os.path.join(folder, "torus.obj"),
+                                                                                    R=0.65, r=0.3, n=96, m=48,
+                                                                                    axis="y")}}
     scenes = {}
     for name, shape in shapes.items():
         d = volume_scene(data, res=args.res, integrator=dict(integ))

@@ -98,6 +98,26 @@ def absorb(n=(48, 48, 48), seed=5) -> np.ndarray:
 MNI_FILE = "nilearn/datasets/data/mni_icbm152_t1_tal_nlin_sym_09a_converted.nii.gz"
 
 
+def torus_obj(path: str, R: float = 0.6, r: float = 0.25, n: int = 48, m: int = 24, axis: str = "z") -> str:
+    """Write a closed torus mesh (OBJ; non-convex) about ``axis`` through the origin, tube radius r
+    around a circle of radius R, n x m quads as triangles; returns ``path``."""
+    lines = []
+    for i in range(n):
+        for j in range(m):
+            u, v = 2 * np.pi * i / n, 2 * np.pi * j / m
+            ring = ((R + r * np.cos(v)) * np.cos(u), (R + r * np.cos(v)) * np.sin(u), r * np.sin(v))
+            x, y, z = ring if axis == "z" else (ring[0], ring[2], ring[1])
+            lines.append(f"v {x} {y} {z}")
+    for i in range(n):
+        for j in range(m):
+            a, b = i * m + j + 1, ((i + 1) % n) * m + j + 1
+            c, d = ((i + 1) % n) * m + (j + 1) % m + 1, i * m + (j + 1) % m + 1
+            lines += [f"f {a} {b} {c}", f"f {a} {c} {d}"]
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("\n".join(lines) + "\n")
+    return path
+
+
 def mni_path() -> str:
     """The MNI152 T1 template shipped inside nilearn's wheel (never downloaded).
 

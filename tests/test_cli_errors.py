@@ -20,7 +20,7 @@ README = Path(__file__).resolve().parent.parent / "README.md"
 
 
 def _rows():
-    text = README.read_text()
+    text = README.read_text(encoding="utf-8")
     table = text.split("<!-- cli-errors -->", 1)[1].split("<!-- /cli-errors -->", 1)[0]
     rows = []
     for line in table.strip().splitlines()[2:]:

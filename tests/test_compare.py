@@ -90,7 +90,7 @@ def _without_res(folder, size=40):
     assert "res" not in [line.split('"')[1] for line in text.splitlines() if "<default" in line]
     os.makedirs(folder / "data", exist_ok=True)
     shutil.copy(scene_path("data/absorb.vol"), folder / "data" / "absorb.vol")
-    (folder / "fixed.xml").write_text(text)
+    (folder / "fixed.xml").write_text(text, encoding="utf-8")
     return str(folder / "fixed.xml")
 
 

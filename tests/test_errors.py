@@ -58,7 +58,7 @@ def test_missing_scene_and_data_files(tmp_path):
     with pytest.raises(SceneError, match="does not exist"):
         load_scene(str(tmp_path / "nope.xml"))
     xml = open(scene_path("absorb.xml"), encoding="utf-8").read().replace("data/absorb.vol", "data/missing.vol")
-    (tmp_path / "s.xml").write_text(xml)
+    (tmp_path / "s.xml").write_text(xml, encoding="utf-8")
     with pytest.raises(Exception, match="missing.vol"):
         load_scene(str(tmp_path / "s.xml"))
 

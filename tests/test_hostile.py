@@ -26,7 +26,7 @@ def _scene_with(tmp_path, data=None, raw=None):
         write_vol(str(vol), data)
     xml = open(scene_path("absorb.xml"), encoding="utf-8").read().replace("data/absorb.vol", str(vol))
     path = tmp_path / "s.xml"
-    path.write_text(xml)
+    path.write_text(xml, encoding="utf-8")
     return str(path)
 
 
@@ -92,7 +92,7 @@ def test_unknown_raycast_option_in_xml(tmp_path, capsys):
     xml = open(scene_path("layers.xml"), encoding="utf-8").read().replace(
         '<float name="termination" value="0"/>', '<float name="terminaton" value="0"/>')
     path = tmp_path / "l.xml"
-    path.write_text(xml)
+    path.write_text(xml, encoding="utf-8")
     shutil.copy(scene_path("data/layers.vol"), tmp_path / "layers.vol")
     path.write_text(xml.replace("data/layers.vol", str(tmp_path / "layers.vol")))
     err = _cli_error(capsys, str(path), "-o", str(tmp_path / "x.exr"))

@@ -126,5 +126,5 @@ def test_no_import_cycles():
 def test_the_check_can_fail(tmp_path):
     # A lower layer importing a higher one is caught (the test is not vacuous).
     bad = tmp_path / "bad.py"
-    bad.write_text("from rcq.march.march import march\n")
+    bad.write_text("from rcq.march.march import march\n", encoding="utf-8")
     assert [m for m in _imports("rcq.optics.bad", str(bad)) if (_layer(m) or 0) > _layer("rcq.optics.bad")]

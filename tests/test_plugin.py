@@ -36,12 +36,12 @@ def test_json_tf_file_relative_to_scene(tmp_path):
     import shutil
 
     shutil.copy(scene_path("data/selfocc.vol"), tmp_path / "grid.vol")
-    (tmp_path / "tf.json").write_text(json.dumps({"type": "window", "lo": 0.5, "hi": 2, "alpha": 1}))
+    (tmp_path / "tf.json").write_text(json.dumps({"type": "window", "lo": 0.5, "hi": 2, "alpha": 1}), encoding="utf-8")
     xml = open(scene_path("selfocc.xml"), encoding="utf-8").read()
     xml = xml.replace("data/selfocc.vol", "grid.vol")
     xml = xml.replace('<string name="tf" value="linear"/>', '<string name="tf" value="tf.json"/>')
     xml = xml.replace('<string name="tf_points" value="0 $empty 0; 0.001 1 1 1 0.001; 1 1 1 1 1"/>', "")
-    (tmp_path / "s.xml").write_text(xml)
+    (tmp_path / "s.xml").write_text(xml, encoding="utf-8")
     scene = load_scene(str(tmp_path / "s.xml"))
     assert scene.integrator().options.tf.kind == "window"
 

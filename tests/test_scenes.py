@@ -42,19 +42,19 @@ def test_grids_of_another_generator_are_remade(tmp_path):
     vol.write_bytes(b"stale")
     rcq.scenes.path("layers", out_dir=str(tmp_path))
     assert vol.read_bytes() == b"stale"  # same key: kept
-    (tmp_path / "data" / ".key").write_text("0123456789ab\n")  # made by another generator
+    (tmp_path / "data" / ".key").write_text("0123456789ab\n", encoding="utf-8")  # made by another generator
     rcq.scenes.path("layers", out_dir=str(tmp_path))
     assert vol.read_bytes() == good
-    assert (tmp_path / "data" / ".key").read_text().strip() == rcq.scenes.key()
+    assert (tmp_path / "data" / ".key").read_text(encoding="utf-8").strip() == rcq.scenes.key()
 
 
 def test_an_edited_scene_file_is_kept(tmp_path, capsys):
     rcq.scenes.materialise(str(tmp_path), quiet=True)
     assert sorted(p.name for p in tmp_path.glob("*.xml")) == rcq.scenes.names()
     demo = tmp_path / "demo.xml"
-    demo.write_text(demo.read_text().replace('value="512"', 'value="64"'))
+    demo.write_text(demo.read_text(encoding="utf-8").replace('value="512"', 'value="64"'))
     rcq.scenes.materialise(str(tmp_path))
-    assert 'value="64"' in demo.read_text()
+    assert 'value="64"' in demo.read_text(encoding="utf-8")
     assert f"kept {demo}" in capsys.readouterr().out
 
 

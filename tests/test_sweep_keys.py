@@ -53,7 +53,7 @@ def test_another_scenes_folder_is_refused_and_fresh_replaces_it(tmp_path, capsys
 def test_a_folder_of_unknown_origin_is_refused(tmp_path, capsys):
     out = tmp_path / "old"
     out.mkdir()
-    (out / "scale-2.json").write_text('{"config": {"scale": "2"}, "name": "scale-2", "seconds": 1}')
+    (out / "scale-2.json").write_text('{"config": {"scale": "2"}, "name": "scale-2", "seconds": 1}', encoding="utf-8")
     io.write_exr(str(out / "scale-2.exr"), np.zeros((12, 12, 3), np.float32))
     rc, _, err = _sweep(capsys, scene_path("absorb.xml"), out)
     assert rc == 2 and "holds a sweep of (an unrecorded scene)" in err

@@ -91,7 +91,8 @@ def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
     _run([rcq, "study", "--quick", "-o", "study"], tmp_path, env)
     assert (tmp_path / "study" / "index.html").stat().st_size > 0
     assert (tmp_path / "study" / "results.json").stat().st_size > 0
-    assert "(unavailable)" not in (tmp_path / "study" / "index.html").read_text()  # the MNI scan was made
+    page = (tmp_path / "study" / "index.html").read_text(encoding="utf-8")
+    assert "(unavailable)" not in page  # the MNI scan was made
 
 
 def test_a_bare_checkout_says_it_is_not_installed(installed):

@@ -98,7 +98,8 @@ def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
         return from_json(obj, where=name_or_path)
     if name_or_path not in names():
         raise OptionError(f"'preset' must be one of {', '.join(names())} or a .json file (got {name_or_path!r})")
-    text = resources.files(__name__.rsplit(".", 1)[0]).joinpath("presets", f"{name_or_path}.json").read_text()
+    path = resources.files(__name__.rsplit(".", 1)[0]).joinpath("presets", f"{name_or_path}.json")
+    text = path.read_text(encoding="utf-8")
     return from_json(json.loads(text), where=name_or_path)
 
 

@@ -15,6 +15,7 @@ import pytest
 from rcq.analysis.batches import render_batches
 from rcq.analysis.stats import agreement
 from rcq.march.extent import medium_intervals, shape_is_grid_box
+from rcq.scenes import generate
 
 RES = 20
 BATCHES, SPP = 8, 128
@@ -45,20 +46,8 @@ def _scene(shape: dict, grid_to_world, integrator, sensor_medium=False, origin=(
 BOX = mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)
 
 
-def _torus_obj(path, R=0.6, r=0.25, n=48, m=24):
-    """A closed torus mesh (non-convex) around the z axis."""
-    lines = []
-    for i in range(n):
-        for j in range(m):
-            u, v = 2 * np.pi * i / n, 2 * np.pi * j / m
-            lines.append(f"v {(R + r * np.cos(v)) * np.cos(u)} {(R + r * np.cos(v)) * np.sin(u)} {r * np.sin(v)}")
-    for i in range(n):
-        for j in range(m):
-            a, b = i * m + j + 1, ((i + 1) % n) * m + j + 1
-            c, d = ((i + 1) % n) * m + (j + 1) % m + 1, i * m + (j + 1) % m + 1
-            lines += [f"f {a} {b} {c}", f"f {a} {c} {d}"]
-    path.write_text("\n".join(lines) + "\n")
-    return str(path)
+def _torus_obj(path):
+    return generate.torus_obj(str(path))  # R = 0.6, r = 0.25 about z
 
 
 def _cases(tmp_path):

@@ -74,11 +74,13 @@ def _fresh_python(code: str) -> str:
     import os
     import subprocess
     import sys
+    import tempfile
 
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env = {k: v for k, v in os.environ.items() if k != "RCQ_VARIANT"}
-    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
-                         timeout=120)
+    # from a folder outside the checkout: `python -c` puts its folder first on sys.path, and the
+    # checkout's rcq/ is not the installed package
+    out = subprocess.run([sys.executable, "-c", code], cwd=tempfile.gettempdir(), env=env, capture_output=True,
+                         text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     return out.stdout
 

@@ -52,7 +52,7 @@ def _centroid(alpha):
 @pytest.mark.parametrize("view", list(EXPECTED))
 def test_marker_appears_in_the_expected_quadrant(marker_scan, tmp_path, view):
     tf = tmp_path / "marker.json"
-    tf.write_text('{"type": "window_level", "window": 200, "level": 500, "alpha": 1}')
+    tf.write_text('{"type": "window_level", "window": 200, "level": 500, "alpha": 1}', encoding="utf-8")
     prep = prepare(marker_scan, preset=str(tf), view=view, res=48)
     img = render_scan(prep)
     x, y = _centroid(img[..., 3])

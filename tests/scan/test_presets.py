@@ -85,9 +85,10 @@ def test_auto_tells_ct_from_mr():
 
 def test_preset_and_tf_json_files(tmp_path):
     f = tmp_path / "p.json"
-    f.write_text(json.dumps({"type": "colormap", "colormap": "bone", "range": [0, 10], "opacity": [[0, 0], [10, 1]]}))
+    f.write_text(json.dumps({"type": "colormap", "colormap": "bone", "range": [0, 10], "opacity": [[0, 0], [10, 1]]}),
+                 encoding="utf-8")
     assert presets.load(str(f)).units == "data"
-    f.write_text("{not json")
+    f.write_text("{not json", encoding="utf-8")
     with pytest.raises(OptionError, match="not valid JSON"):
         presets.load(str(f))
     with pytest.raises(OptionError, match="'preset' must be one of"):

@@ -31,9 +31,22 @@ def _sources():
 
 
 def write_dicom_series(img, folder):
-    """Write a 3D SimpleITK image as one DICOM file per slice, with the tags that place it."""
+    """Write a 3D SimpleITK image as one DICOM file per slice, with the tags that place it.
+
+    GDCM's writer sets the process's C locale (its text encoding turns ASCII): it is put back after.
+    """
+    import locale
+
     import SimpleITK as sitk
 
+    saved = locale.setlocale(locale.LC_ALL)
+    try:
+        _write_dicom_slices(sitk, img, folder)
+    finally:
+        locale.setlocale(locale.LC_ALL, saved)
+
+
+def _write_dicom_slices(sitk, img, folder):
     os.makedirs(folder, exist_ok=True)
     writer = sitk.ImageFileWriter()
     writer.KeepOriginalImageUIDOn()

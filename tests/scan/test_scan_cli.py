@@ -35,7 +35,7 @@ def test_scene_file_renders_as_the_scan_does(tmp_path, capsys):
                    "--elevation", "20"])
     assert rc == 0, capsys.readouterr().err
     assert (tmp_path / "my" / "data" / "scene.vol").is_file()
-    text = xml.read_text()
+    text = xml.read_text(encoding="utf-8")
     assert "mr-t1-brain" in text and "RAS" in text  # the preset and the frame are documented in the file
     rc = cli.main(["render", str(xml), "-o", str(tmp_path / "x.exr")])
     assert rc == 0, capsys.readouterr().err
@@ -88,7 +88,8 @@ def test_orbit_to_mp4_through_the_cli(tmp_path, capsys):
 def test_a_tf_for_other_units_warns_with_both_ranges(tmp_path, capsys):
     # The MNI example's TF (for data scaled to [0, 1]) on scanner units: the issue's white block.
     tf = tmp_path / "mni_tf.json"
-    tf.write_text('{"type": "linear", "points": [[0, 0, 0, 0, 0], [0.7, 1, 0.9, 0.8, 0.3], [1, 1, 1, 1, 0.9]]}')
+    tf.write_text('{"type": "linear", "points": [[0, 0, 0, 0, 0], [0.7, 1, 0.9, 0.8, 0.3], [1, 1, 1, 1, 0.9]]}',
+                  encoding="utf-8")
     rc = cli.main(["render", ANATOMICAL, "-o", str(tmp_path / "w.png"), "--res", "16", "--preset", str(tf)])
     err = capsys.readouterr().err
     assert rc == 0
@@ -98,10 +99,10 @@ def test_a_tf_for_other_units_warns_with_both_ranges(tmp_path, capsys):
 def test_xml_scene_with_a_mismatched_tf_warns(tmp_path, capsys):
     xml = tmp_path / "s.xml"
     assert cli.main(["scene", ANATOMICAL, "-o", str(xml), "--res", "16", "--preset", "mr-generic"]) == 0
-    text = xml.read_text()
+    text = xml.read_text(encoding="utf-8")
     start = text.index('<string name="tf_points" value="') + len('<string name="tf_points" value="')
     end = text.index('"', start)
-    xml.write_text(text[:start] + "0 1 1 1 0; 0.5 1 1 1 0.5; 1 1 1 1 0" + text[end:])
+    xml.write_text(text[:start] + "0 1 1 1 0; 0.5 1 1 1 0.5; 1 1 1 1 0" + text[end:], encoding="utf-8")
     capsys.readouterr()
     assert cli.main(["render", str(xml), "-o", str(tmp_path / "s.png")]) == 0
     assert "no voxel falls where the transfer function has opacity" in capsys.readouterr().err
