@@ -36,7 +36,9 @@ def main(argv=None) -> int:
     data = sphere_density(args.n)
     integ = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF}
     folder = tempfile.mkdtemp(prefix="rcq-shapes-")
-    shapes = {"cube (grid box)": {"type": "cube"}, "sphere": {"type": "sphere", "radius": 1.0},
+    shapes = {"cube (grid box)": {"type": "cube"},
+              "sphere around the box (r = 1.8: the same medium as the cube)": {"type": "sphere", "radius": 1.8},
+              "sphere in the box (r = 1)": {"type": "sphere", "radius": 1.0},
               "torus mesh (27,648 triangles)": {"type": "obj",
                                                 "filename": generate.torus_obj(os.path.join(folder, "torus.obj"),
                                                                                     R=0.65, r=0.3, n=96, m=48,
@@ -68,7 +70,7 @@ def main(argv=None) -> int:
     rows = [{"shape": name, "seconds": statistics.median(t), "ratio": statistics.median(t) / base}
             for name, t in times.items()]
     for r in rows:
-        print(f"{r['shape']:32s} {r['seconds']:.3f} s/frame  x{r['ratio']:.2f}")
+        print(f"{r['shape']:62s} {r['seconds']:.3f} s/frame  x{r['ratio']:.2f}")
     save_json(args.json, {"machine": machine(), "commit": git_rev(), "n": args.n, "res": args.res, "rows": rows})
     return 0
 
