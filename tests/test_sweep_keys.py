@@ -114,3 +114,22 @@ def test_bad_combination_leaves_no_folder(tmp_path, capsys):
     assert not out.exists()
     rc = cli.main(["sweep", scene_path("iso.xml"), "--param", "f=1,100", "-D", "res=8", "-o", str(out)])
     assert rc == 2 and not out.exists()
+
+
+def test_the_code_is_part_of_the_key(tmp_path, monkeypatch):
+    # rcq's version alone would miss a change of the code without a new number:
+    # the key carries a digest of the installed source, which follows any file.
+    from rcq.analysis import provenance
+
+    v1 = provenance.code_version()
+    assert v1.startswith(__import__("rcq").__version__ + "+") and len(v1.split("+")[1]) == 12
+    real = provenance.file_digest
+    provenance.code_version.cache_clear()
+    monkeypatch.setattr(provenance, "file_digest",
+                        lambda p: "changed" if p.endswith("options.py") else real(p))
+    try:
+        assert provenance.code_version() != v1
+    finally:
+        monkeypatch.undo()
+        provenance.code_version.cache_clear()
+    assert provenance.code_version() == v1

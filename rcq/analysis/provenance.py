@@ -3,14 +3,16 @@
 A stored render (a sweep's image, a study's section, a comparison) records
 :func:`render_key`: the scene file's content and the content of every file it
 loads, the ``-D`` values, the film size, spp, seed, variant, the integrator's
-resolved options and rcq's version. A resume keeps a stored result only when
+resolved options and rcq's version with a digest of its code. A resume keeps a stored result only when
 its key equals the key of what would be rendered now; :func:`differences`
 says which parts changed.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import importlib
 import json
 import os
 
@@ -27,6 +29,27 @@ def file_digest(path: str) -> str:
     return h.hexdigest()
 
 
+@functools.cache
+def code_version() -> str:
+    """rcq's version and a digest of its installed source (plugins and bundled scenes included): a
+    change of the code without a new version number still tells stored results apart."""
+    import rcq
+
+    h = hashlib.sha256()
+    root = os.path.dirname(os.path.abspath(rcq.__file__))
+    roots = [root] + [os.path.dirname(os.path.abspath(importlib.import_module(m).__file__))
+                      for m in ("rcq.plugins", "rcq.scenes")]
+    for base in sorted(set(roots)):
+        for folder, dirs, files in os.walk(base):
+            dirs.sort()
+            for name in sorted(files):
+                if name.endswith((".py", ".xml", ".json")):
+                    path = os.path.join(folder, name)
+                    h.update(os.path.relpath(path, base).encode())
+                    h.update(file_digest(path).encode())
+    return f"{rcq.__version__}+{h.hexdigest()[:12]}"
+
+
 def integrator_key(integrator) -> str:
     """The integrator's resolved options: raycast's option key, else Mitsuba's description of it."""
     renderer = getattr(integrator, "renderer", None)
@@ -40,7 +63,6 @@ def render_key(scene_path: str, scene, defines: dict, *, spp=None, seed: int = 0
     """The key of one render of ``scene`` (loaded from ``scene_path`` with ``defines``)."""
     import mitsuba as mi
 
-    import rcq
     from rcq.io.scene import scene_files
 
     sensor = scene.sensors()[0]
@@ -48,7 +70,7 @@ def render_key(scene_path: str, scene, defines: dict, *, spp=None, seed: int = 0
     folder = os.path.dirname(os.path.abspath(scene_path))
     files = {os.path.relpath(f, folder): file_digest(f) for f in scene_files(scene_path, defines)}
     key = {
-        "rcq": rcq.__version__,
+        "rcq": code_version(),
         "scene": os.path.basename(scene_path),
         "scene_sha256": file_digest(scene_path),
         "files": files,

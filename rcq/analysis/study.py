@@ -322,11 +322,11 @@ SECTION_SCENES = {"sampling": ("iso.xml",), "thin_window": ("layers.xml",), "vie
 
 
 def section_key(name: str, quick: bool) -> dict:
-    """What a section's results depend on: rcq's version, the variant, the mode, its scenes and their files."""
+    """What a section's results depend on: rcq's version and code, the variant, the mode, its scenes and
+    their files (the settings each section renders are fixed by that code)."""
     import mitsuba as mi
 
-    import rcq
-    from rcq.analysis.provenance import file_digest
+    from rcq.analysis.provenance import code_version, file_digest
     from rcq.io.scene import scene_files
 
     files = {}
@@ -339,7 +339,7 @@ def section_key(name: str, quick: bool) -> dict:
         files[scene] = file_digest(path)
         for f in scene_files(path, {}):
             files[os.path.relpath(f, os.path.dirname(path))] = file_digest(f)
-    return {"rcq": rcq.__version__, "variant": mi.variant(), "quick": quick, "section": name, "files": files}
+    return {"rcq": code_version(), "variant": mi.variant(), "quick": quick, "section": name, "files": files}
 
 
 def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print) -> dict:
