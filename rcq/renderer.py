@@ -113,9 +113,15 @@ class VolumeRenderer:
 
     def grid(self, scene) -> Grid:
         """The scene's grid, rebuilt when the scene or its data changed."""
-        key = (id(scene), tuple(mi.traverse(shape.interior_medium())["sigma_t.data"].array.index
-                                for shape in volume_shapes(scene)
-                                if "sigma_t.data" in mi.traverse(shape.interior_medium())))
+        tensors = [p["sigma_t.data"] for p in (mi.traverse(shape.interior_medium()) for shape in volume_shapes(scene))
+                   if "sigma_t.data" in p]
+        with dr.resume_grad():  # mi.render suspends gradients while integrators run
+            if any(dr.grad_enabled(t) for t in tensors):
+                raise OptionError(
+                    "raycast does not differentiate yet: the grid's 'sigma_t.data' has gradients enabled, and "
+                    "no gradient would reach it. Render without them, or use Mitsuba's 'prbvolpath' for "
+                    "gradients through a heterogeneous medium")
+        key = (id(scene), tuple(t.array.index for t in tensors))
         if self._grid is None or key != self._grid_key:
             self._grid = None
             for cache in self.caches.values():

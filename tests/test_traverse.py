@@ -85,3 +85,25 @@ def test_parameters_taken_before_a_render_stay_connected():
     assert scene.integrator().options.samples_per_voxel == 3.0
     scene.integrator().set_options(samples_per_voxel=6.0)  # set from Python: the next traversal shows it
     assert float(mi.traverse(scene)["integrator.samples_per_voxel"][0]) == 6.0
+
+
+def test_asking_for_gradients_says_they_are_not_there_yet():
+    # Without this check Dr.Jit's backward pass would fail with "does not depend on the input
+    # variable(s)", which does not say that rcq renders primal images only.
+    import drjit as dr
+
+    scene = _scene()
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    dr.enable_grad(params[key])
+    params.update()
+    with pytest.raises(Exception) as err:
+        mi.render(scene, params=params, spp=1)
+    chain, e = [], err.value
+    while e is not None:
+        chain.append(str(e))
+        e = e.__cause__ or e.__context__
+    assert any("raycast does not differentiate yet" in m and "prbvolpath" in m for m in chain), chain
+    dr.disable_grad(params[key])
+    params.update()
+    assert np.isfinite(np.array(mi.render(scene, spp=1))).all()  # and without gradients it renders
