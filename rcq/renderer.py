@@ -113,15 +113,17 @@ class VolumeRenderer:
 
     def grid(self, scene) -> Grid:
         """The scene's grid, rebuilt when the scene or its data changed."""
-        tensors = [p["sigma_t.data"] for p in (mi.traverse(shape.interior_medium()) for shape in volume_shapes(scene))
-                   if "sigma_t.data" in p]
+        media = [mi.traverse(shape.interior_medium()) for shape in volume_shapes(scene)]
+        tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value") if k in p]
         with dr.resume_grad():  # mi.render suspends gradients while integrators run
             if any(dr.grad_enabled(t) for t in tensors):
                 raise OptionError(
                     "raycast does not differentiate yet: the grid's 'sigma_t.data' has gradients enabled, and "
                     "no gradient would reach it. Render without them, or use Mitsuba's 'prbvolpath' for "
                     "gradients through a heterogeneous medium")
-        key = (id(scene), tuple(t.array.index for t in tensors))
+        # a new data array has a new JIT index; a homogeneous sigma_t (one value) is keyed by its value
+        key = (id(scene), tuple(float(t[0]) if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
+                                else t.array.index for t in tensors))
         if self._grid is None or key != self._grid_key:
             self._grid = None
             for cache in self.caches.values():

@@ -118,18 +118,37 @@ def _check_memory(shape) -> None:
         )
 
 
+MEDIA = ("HeterogeneousMedium", "HomogeneousMedium")
+
+
 def volume_shapes(scene) -> list:
-    """Shapes of the scene whose interior is a heterogeneous medium."""
+    """Shapes of the scene whose interior is a heterogeneous or homogeneous medium."""
     out = []
     for shape in scene.shapes():
         med = shape.interior_medium() if shape.is_medium_transition() else None
-        if med is not None and med.class_name() == "HeterogeneousMedium":
+        if med is not None and med.class_name() in MEDIA:
             out.append(shape)
     return out
 
 
+def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
+    """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
+    give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`)."""
+    sigma = np.array(params["sigma_t.value.value"], dtype=np.float64).ravel()
+    if sigma.size != 1 or not np.isfinite(sigma[0]):
+        raise SceneError(f"a homogeneous medium needs one finite 'sigma_t' value (got {sigma.tolist()}); "
+                         "the ray caster needs a scalar extinction")
+    box = shape.bbox()
+    lo, hi = np.array(box.min, dtype=np.float64), np.array(box.max, dtype=np.float64)
+    extent = np.where(hi > lo, hi - lo, 1.0)
+    to_world = np.eye(4)
+    to_world[:3, :3] = np.diag(extent)
+    to_world[:3, 3] = lo
+    return np.full((1, 1, 1), sigma[0], dtype=np.float32), np.linalg.inv(to_world)
+
+
 def find_grid(scene, data_format: str = "float32") -> Grid:
-    """The scene's single heterogeneous-medium grid, checked, stored for its lookup."""
+    """The scene's single medium as a grid (a homogeneous one: one voxel), checked, stored for its lookup."""
     shapes = volume_shapes(scene)
     if not shapes:
         raise SceneError(
@@ -138,16 +157,22 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
         )
     if len(shapes) > 1:
         raise SceneError(
-            f"the scene has {len(shapes)} heterogeneous media; the ray caster renders exactly one"
+            f"the scene has {len(shapes)} media ({', '.join(repr(s.id()) for s in shapes)}); the ray caster "
+            "renders exactly one"
         )
     shape = shapes[0]
     med = shape.interior_medium()
     params = mi.traverse(med)
-    if "sigma_t.data" not in params:
+    homogeneous = med.class_name() == "HomogeneousMedium"
+    if homogeneous:
+        data, to_local = _homogeneous(shape, med, params)
+        data = data[..., None]
+    elif "sigma_t.data" not in params:
         raise SceneError("the medium's 'sigma_t' must be a 'gridvolume'")
-    tensor = params["sigma_t.data"]
-    _check_memory(tensor.shape)
-    data = np.array(tensor, dtype=np.float32)
+    else:
+        tensor = params["sigma_t.data"]
+        _check_memory(tensor.shape)
+        data = np.array(tensor, dtype=np.float32)
     if data.ndim != 4:
         raise SceneError(f"'sigma_t' grid has unexpected shape {data.shape}")
     if data.shape[3] != 1:
@@ -175,7 +200,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
         phase_g = float(np.array(params["phase_function.g"]).ravel()[0])
     grid = Grid(
         data=data,
-        to_local=grid_to_local(params, "sigma_t.data"),
+        to_local=to_local if homogeneous else grid_to_local(params, "sigma_t.data"),
         scale=scale,
         albedo=albedo,
         shape_id=shape.id(),
@@ -185,7 +210,8 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
         phase_name=phase_name,
     )
     del data  # the grid holds it; store() may replace it by a view of the padded copy
-    _check_against_mitsuba(grid, med)
+    if not homogeneous:
+        _check_against_mitsuba(grid, med)
     grid.store(data_format)
     return grid
 

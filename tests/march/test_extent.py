@@ -134,7 +134,8 @@ def test_skipping_stays_exact_on_the_general_path(tmp_path, case):
 def test_other_wrap_modes_are_refused_with_a_message(wrap_mode):
     from rcq.errors import SceneError
 
-    medium = {"type": "heterogeneous", "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data()[..., None]),
+    medium = {"type": "heterogeneous", "albedo": 0.0,
+              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data()[..., None]),
                                                    "to_world": BOX, "wrap_mode": wrap_mode}}
     scene = mi.load_dict({"type": "scene", "vol": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium}})
     with pytest.raises(SceneError, match="wrap_mode' 'repeat' or 'mirror'"):
@@ -143,3 +144,44 @@ def test_other_wrap_modes_are_refused_with_a_message(wrap_mode):
     medium["sigma_t"]["wrap_mode"] = "clamp"
     scene = mi.load_dict({"type": "scene", "vol": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium}})
     mi.load_dict({"type": "raycast"}).renderer.grid(scene)
+
+
+@pytest.mark.parametrize("shape", [{"type": "sphere", "radius": 0.9}, {"type": "cube"}], ids=["sphere", "cube"])
+def test_a_homogeneous_medium_agrees_with_volpath(shape):
+    # Constant sigma_t = 0.9 inside the shape: T = exp(-0.9 chord). The one-voxel grid over the shape's
+    # bounding box reads 0.9 everywhere; the extent is the shape's inside.
+    def scene(integrator):
+        return mi.load_dict({
+            "type": "scene", "integrator": integrator,
+            "sensor": {"type": "perspective", "fov": 50,
+                       "to_world": mi.ScalarTransform4f().look_at(origin=[0.4, 3.2, 2.6], target=[0, 0, 0],
+                                                                  up=[0, 0, 1]),
+                       "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}},
+                       "sampler": {"type": "independent", "sample_count": 1}},
+            "env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+            "vol": {**shape, "bsdf": {"type": "null"},
+                    "interior": {"type": "homogeneous", "sigma_t": 0.9, "albedo": 0.0}}})
+    vp_scene = scene({"type": "volpath", "max_depth": 1})
+    vp = render_batches(vp_scene, vp_scene.integrator(), batches=BATCHES, spp=SPP, seed0=100)
+    rc_scene = scene({"type": "raycast", "termination": 0.0})
+    rc = render_batches(rc_scene, rc_scene.integrator(), batches=4, spp=32, seed0=0)
+    verdict, _ = agreement(rc, vp, alpha=0.001, floor=FLOOR)
+    assert verdict.passed, str(verdict)
+    # a wrong extinction is told apart
+    params = mi.traverse(rc_scene)
+    params["vol.interior_medium.sigma_t.value.value"] = 0.8
+    params.update()
+    wrong = render_batches(rc_scene, rc_scene.integrator(), batches=4, spp=32, seed0=0)
+    assert not agreement(wrong, vp, alpha=0.001, floor=FLOOR)[0].passed
+
+
+def test_two_media_are_refused_naming_both_shapes():
+    from rcq.errors import SceneError
+
+    med = {"type": "homogeneous", "sigma_t": 0.5}
+    scene = mi.load_dict({"type": "scene",
+                          "left": {"type": "sphere", "center": [-2, 0, 0], "bsdf": {"type": "null"}, "interior": med},
+                          "right": {"type": "sphere", "center": [2, 0, 0], "bsdf": {"type": "null"},
+                                    "interior": dict(med)}})
+    with pytest.raises(SceneError, match="2 media \\('left', 'right'\\)"):
+        mi.load_dict({"type": "raycast"}).renderer.grid(scene)
