@@ -53,7 +53,7 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
         length = e - s
         p = a + b * (0.5 * (s + e))[:, None]
         if opts.tf is None:
-            tau = np.maximum(trilinear_ref(data, p), 0.0) * scale * length
+            tau = np.maximum(trilinear_ref(data, p, grid.wrap), 0.0) * scale * length
         else:
             if rgba is None:
                 rgb, alpha = _post_ref(grid, opts, p, o + d * (0.5 * (s + e))[:, None], -d, lights)
@@ -88,6 +88,6 @@ def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str):
 def _post_ref(grid: Grid, opts: RaycastOptions, p, x, V, lights):
     """float64 resample -> classify -> shade at unit-cube points p (world x)."""
     data = grid.stored_data()
-    v = trilinear_ref(data, p)
-    g = gradient_ref(data, p, grid.to_local[:3, :3]) if opts.needs_gradient else None
+    v = trilinear_ref(data, p, grid.wrap)
+    g = gradient_ref(data, p, grid.to_local[:3, :3], grid.wrap) if opts.needs_gradient else None
     return classify_shade_ref(grid, opts, v, g, V, x, lights)

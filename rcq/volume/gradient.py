@@ -42,7 +42,7 @@ def gradient(tex, p, resolution, A, with_value: bool = False):
     return (v, g) if with_value else g
 
 
-def gradient_ref(data, u, A):
+def gradient_ref(data, u, A, wrap: str = "clamp"):
     """float64 twin of :func:`gradient` (``data`` (Z, Y, X), ``u`` (..., 3))."""
     Z, Y, X = data.shape
     res = (X, Y, Z)
@@ -51,6 +51,6 @@ def gradient_ref(data, u, A):
     for k in range(3):
         e = np.zeros(3)
         e[k] = 1.0 / res[k]
-        du.append((trilinear_ref(data, u + e) - trilinear_ref(data, u - e)) * 0.5 * res[k])
+        du.append((trilinear_ref(data, u + e, wrap) - trilinear_ref(data, u - e, wrap)) * 0.5 * res[k])
     du = np.stack(du, axis=-1)
     return du @ np.asarray(A, dtype=np.float64)

@@ -32,6 +32,8 @@ class Grid:
     scale: float = 1.0  # the medium's sigma_t scale
     albedo: float | None = 0.0  # constant albedo, None if not constant
     shape_id: str = ""
+    #: what the lookup reads beyond the box: the gridvolume's wrap_mode, read from its lookups
+    wrap: str = "clamp"
     #: the Mitsuba shape that holds the medium as its interior, and the medium
     shape: object = field(default=None, repr=False)
     medium: object = field(default=None, repr=False)
@@ -84,7 +86,7 @@ class Grid:
             self.data = padded[PAD:-PAD, PAD:-PAD, PAD:-PAD]
 
         try:
-            self.lookup = DataLookup(self.data, data_format, adopt=adopt)
+            self.lookup = DataLookup(self.data, data_format, adopt=adopt, wrap=self.wrap)
         except Exception:
             self.data_format = None  # nothing usable: the next render tries again (and says why)
             raise
@@ -217,45 +219,78 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
 
 
 def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> None:
-    """Compare our lookup with the medium's own sigma_t at random points, inside the grid's box and
-    beyond it (where a rotated grid's bounding box reaches: the border voxels, ``wrap_mode="clamp"``)."""
+    """Compare our lookup with the medium's own sigma_t at random points beyond the grid's box (where a
+    rotated grid's bounding box and its wrap mode reach) and inside it; sets ``grid.wrap`` to the
+    gridvolume's wrap mode, the one whose twin matches Mitsuba there."""
     rng = np.random.default_rng(seed)
     inside = rng.uniform(0.02, 0.98, size=(n, 3))
-    outside = rng.uniform(-0.4, 1.4, size=(4 * n, 3))
-    outside = outside[np.any((outside < -0.02) | (outside > 1.02), axis=1)][:n]
+    outside = rng.uniform(-1.6, 2.6, size=(8 * n, 3))
+    outside = outside[np.any((outside < -0.02) | (outside > 1.02), axis=1)][:2 * n]
     tol = 2e-3 * float(np.abs(grid.data).max()) * abs(grid.scale) + 1e-6
-    for u, where in ((outside, "outside"), (inside, "inside")):  # a wrap mode shows outside first
+
+    def mitsuba(u):
         world = (grid.to_world @ np.c_[u, np.ones(len(u))].T).T[:, :3]
         mei = dr.zeros(mi.MediumInteraction3f, len(u))
         mei.p = mi.Point3f(world[:, 0], world[:, 1], world[:, 2])
         _, _, sigma_t = medium.get_scattering_coefficients(mei)
         theirs = np.array(sigma_t)
-        theirs = theirs[0] if theirs.ndim == 2 else theirs
-        ours = trilinear_ref(grid.data, u) * grid.scale  # the float64 twin: no lookup needed yet
-        err = float(np.abs(ours - theirs).max())
-        if err > tol and where == "outside":
-            raise SceneError(
-                "the gridvolume's lookups beyond its box are not its border voxels (max difference "
-                f"{err:.3g}): is its 'wrap_mode' 'repeat' or 'mirror'? rcq reads the default, 'clamp', only"
-            )
-        if err > tol:
-            raise SceneError(
-                "the grid as reconstructed disagrees with Mitsuba's own gridvolume "
-                f"(max difference {err:.3g}, allowed {tol:.3g}); please report this scene"
-            )
+        return theirs[0] if theirs.ndim == 2 else theirs
+
+    theirs = mitsuba(outside)
+    errs = {w: float(np.abs(trilinear_ref(grid.data, outside, w) * grid.scale - theirs).max())
+            for w in ("clamp", "repeat", "mirror")}  # the float64 twin: no lookup needed yet
+    found = [w for w, e in errs.items() if e <= tol]
+    if not found:
+        raise SceneError(
+            "the gridvolume's lookups beyond its box match none of the wrap modes clamp, repeat, mirror "
+            f"(max differences {', '.join(f'{w} {e:.3g}' for w, e in errs.items())}); please report this scene"
+        )
+    grid.wrap = found[0]  # constant data matches all three: clamp, the default
+    err = float(np.abs(trilinear_ref(grid.data, inside, grid.wrap) * grid.scale - mitsuba(inside)).max())
+    if err > tol:
+        raise SceneError(
+            "the grid as reconstructed disagrees with Mitsuba's own gridvolume "
+            f"(max difference {err:.3g}, allowed {tol:.3g}); please report this scene"
+        )
 
 
-def trilinear_ref(data: np.ndarray, u: np.ndarray) -> np.ndarray:
+def _wrap_ref(i: np.ndarray, n: int, wrap: str) -> np.ndarray:
+    """Integer voxel indices wrapped as the gridvolume's ``wrap_mode`` wraps them (plain NumPy)."""
+    if wrap == "repeat":
+        return np.mod(i, n)
+    if wrap == "mirror":  # symmetric: ..., 1, 0 | 0, 1, ..., n-1 | n-1, n-2, ...
+        q = np.mod(i, 2 * n)
+        return np.where(q < n, q, 2 * n - 1 - q)
+    return np.clip(i, 0, n - 1)
+
+
+def trilinear_ref(data: np.ndarray, u: np.ndarray, wrap: str = "clamp") -> np.ndarray:
     """float64 twin of the gridvolume lookup.
 
     ``data`` is (Z, Y, X); ``u`` is (..., 3) unit-cube coordinates (x, y, z).
-    Voxel centres at (i + 0.5)/N, clamped at the border.
+    Voxel centres at (i + 0.5)/N; beyond the border clamped, or with
+    ``wrap`` ``repeat`` / ``mirror`` each corner's index wrapped.
     """
     data = np.asarray(data)  # float32 or float64; the corners are read in float64 (no full-grid copy)
     Z, Y, X = data.shape
     u = np.asarray(u, dtype=np.float64)
     out_shape = u.shape[:-1]
     u = u.reshape(-1, 3)
+    if wrap != "clamp":
+        corner, frac = [], []
+        for axis, n in enumerate((X, Y, Z)):
+            g = u[:, axis] * n - 0.5
+            i0 = np.floor(g).astype(np.int64)
+            corner.append((_wrap_ref(i0, n, wrap), _wrap_ref(i0 + 1, n, wrap)))
+            frac.append(g - i0)
+        out = np.zeros(u.shape[0])
+        for dz in (0, 1):
+            for dy in (0, 1):
+                for dx in (0, 1):
+                    w = ((frac[0] if dx else 1 - frac[0]) * (frac[1] if dy else 1 - frac[1])
+                         * (frac[2] if dz else 1 - frac[2]))
+                    out += w * data[corner[2][dz], corner[1][dy], corner[0][dx]].astype(np.float64)
+        return out.reshape(out_shape)
     idx, frac = [], []
     for axis, n in enumerate((X, Y, Z)):
         g = np.clip(u[:, axis] * n - 0.5, 0.0, n - 1.0)

@@ -45,6 +45,7 @@ from rcq.errors import OptionError
 from rcq.options import DATA_FORMATS
 
 PAD = 3
+WRAPS = ("clamp", "repeat", "mirror")
 
 
 def _lerp(a, b, t):
@@ -122,10 +123,19 @@ class ChannelLookup:
 class DataLookup:
     """A (Z, Y, X) grid stored in ``data_format``, looked up at unit-cube points."""
 
-    def __init__(self, data: np.ndarray, data_format: str = "float32", adopt=None):
+    def __init__(self, data: np.ndarray, data_format: str = "float32", adopt=None, wrap: str = "clamp"):
         """``adopt(padded)``, if given, receives the padded float32 host array
         (Z + 6, Y + 6, X + 6) before it is copied to the device, so that the
-        caller can drop its own copy of ``data`` and keep a view instead."""
+        caller can drop its own copy of ``data`` and keep a view instead.
+
+        ``wrap``: what the lookup reads beyond the grid's box, as the
+        gridvolume's ``wrap_mode``: ``clamp`` (the border voxels: the padding,
+        one base index), ``repeat`` or ``mirror`` (each corner's index wrapped
+        on its own, as Dr.Jit's ``tex_wrap`` in ``include/drjit/texture_impl.h``:
+        a Euclidean modulo, and for ``mirror`` every other period reflected)."""
+        if wrap not in WRAPS:
+            raise OptionError(f"wrap mode must be one of {', '.join(WRAPS)} (got {wrap!r})")
+        self.wrap = wrap
         if data_format not in DATA_FORMATS:
             raise OptionError(f"'data_format' must be one of {', '.join(DATA_FORMATS)} "
                               f"(got {data_format!r})")
@@ -208,23 +218,64 @@ class DataLookup:
         """Base index of the cell's (x0, y0, z0) corner and the weights (fx, fy, fz)."""
         return _cell(p, self.res, self.strides)
 
-    def eval(self, p):
-        """``[v]`` at unit-cube points p (a list, as ``Texture3f.eval`` returns)."""
-        base, w = self._cell(p)
-        return [_trilinear(self._fetch, base, w, self.strides)]
-
-    def eval_gradient(self, p):
-        """``(v, [dv/du_x, dv/du_y, dv/du_z])``: value and central differences in unit-cube units."""
-        base, w = self._cell(p)
-        S = self.strides
+    def _wrapped(self, p, offsets):
+        """``(at, w)`` for ``repeat`` and ``mirror``: ``at(i, j, k)`` reads the voxel at offsets (i, j, k)
+        from the cell's corner, each axis's index wrapped; w the weights."""
+        idx, w = [], []
+        for axis in range(3):
+            n = float(self.res[axis])
+            x = dr.fma(p[axis], n, -0.5)
+            x = dr.select(dr.isfinite(x), x, -0.5)  # a missed ray's point at t = inf reads a valid index
+            x0 = dr.floor(x)
+            w.append(x - x0)
+            per = {}
+            for o in offsets:
+                i = x0 + float(o)
+                period = n if self.wrap == "repeat" else 2.0 * n
+                q = i - period * dr.floor(i / period)
+                # The vectorised division may round i / period across an integer: one period back.
+                q = dr.select(q < 0.0, q + period, dr.select(q >= period, q - period, q))
+                m = q if self.wrap == "repeat" else dr.select(q < n, q, 2.0 * n - 1.0 - q)  # mirror: reflected
+                m = dr.clip(m, 0.0, n - 1.0)
+                per[o] = mi.UInt32(m + float(PAD)) * self.strides[axis]
+            idx.append(per)
         cache = {}
 
         def at(ix, iy, iz):
             key = (ix, iy, iz)
             if key not in cache:
-                # A negative offset wraps modulo 2^32, as UInt32 addition does.
-                cache[key] = self._fetch(base + ((ix * S[0] + iy * S[1] + iz * S[2]) & 0xFFFFFFFF))
+                cache[key] = self._fetch(idx[0][ix] + idx[1][iy] + idx[2][iz])
             return cache[key]
+
+        return at, w
+
+    def eval(self, p):
+        """``[v]`` at unit-cube points p (a list, as ``Texture3f.eval`` returns)."""
+        if self.wrap != "clamp":
+            at, (fx, fy, fz) = self._wrapped(p, (0, 1))
+            c00 = _lerp(at(0, 0, 0), at(1, 0, 0), fx)
+            c10 = _lerp(at(0, 1, 0), at(1, 1, 0), fx)
+            c01 = _lerp(at(0, 0, 1), at(1, 0, 1), fx)
+            c11 = _lerp(at(0, 1, 1), at(1, 1, 1), fx)
+            return [_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)]
+        base, w = self._cell(p)
+        return [_trilinear(self._fetch, base, w, self.strides)]
+
+    def eval_gradient(self, p):
+        """``(v, [dv/du_x, dv/du_y, dv/du_z])``: value and central differences in unit-cube units."""
+        if self.wrap != "clamp":
+            at, w = self._wrapped(p, (-1, 0, 1, 2))
+        else:
+            base, w = self._cell(p)
+            S = self.strides
+            cache = {}
+
+            def at(ix, iy, iz):
+                key = (ix, iy, iz)
+                if key not in cache:
+                    # A negative offset wraps modulo 2^32, as UInt32 addition does.
+                    cache[key] = self._fetch(base + ((ix * S[0] + iy * S[1] + iz * S[2]) & 0xFFFFFFFF))
+                return cache[key]
 
         def voxel(axis, i, j, k):
             """Voxel at offset i along ``axis`` and (j, k) along the other two, in order."""

@@ -131,19 +131,60 @@ def test_skipping_stays_exact_on_the_general_path(tmp_path, case):
 
 
 @pytest.mark.parametrize("wrap_mode", ["repeat", "mirror"])
-def test_other_wrap_modes_are_refused_with_a_message(wrap_mode):
-    from rcq.errors import SceneError
+def test_wrap_modes_agree_with_volpath(wrap_mode):
+    # A rotated, shrunken grid inside a larger cube: the cube's inside within the grid's world-axis-aligned
+    # box reads the wrapped data (Dr.Jit's tex_wrap: modulo, mirror reflecting every other period).
+    small = mi.ScalarTransform4f().rotate([0, 0, 1], 30).rotate([1, 0, 0], 20).scale([0.5, 0.4, 0.45]) @ BOX
 
-    medium = {"type": "heterogeneous", "albedo": 0.0,
-              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data()[..., None]),
-                                                   "to_world": BOX, "wrap_mode": wrap_mode}}
-    scene = mi.load_dict({"type": "scene", "vol": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium}})
-    with pytest.raises(SceneError, match="wrap_mode' 'repeat' or 'mirror'"):
-        mi.load_dict({"type": "raycast"}).renderer.grid(scene)
-    # the default reads as Mitsuba reads it
-    medium["sigma_t"]["wrap_mode"] = "clamp"
-    scene = mi.load_dict({"type": "scene", "vol": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium}})
-    mi.load_dict({"type": "raycast"}).renderer.grid(scene)
+    def scene(integrator, wrap):
+        medium = {"type": "heterogeneous", "albedo": 0.0, "scale": 1.5,
+                  "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data()[..., None]), "to_world": small,
+                              "wrap_mode": wrap}}
+        return mi.load_dict({
+            "type": "scene", "integrator": integrator,
+            "sensor": {"type": "perspective", "fov": 50,
+                       "to_world": mi.ScalarTransform4f().look_at(origin=[0.4, 3.2, 2.6], target=[0, 0, 0],
+                                                                  up=[0, 0, 1]),
+                       "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}},
+                       "sampler": {"type": "independent", "sample_count": 1}},
+            "env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+            "vol": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium}})
+
+    vp_scene = scene({"type": "volpath", "max_depth": 1}, wrap_mode)
+    vp = render_batches(vp_scene, vp_scene.integrator(), batches=BATCHES, spp=SPP, seed0=100)
+    rc_scene = scene({"type": "raycast", "samples_per_voxel": 8.0, "termination": 0.0}, wrap_mode)
+    assert rc_scene.integrator().renderer.grid(rc_scene).wrap == wrap_mode  # read from Mitsuba's lookups
+    rc = render_batches(rc_scene, rc_scene.integrator(), batches=4, spp=32, seed0=0)
+    verdict, _ = agreement(rc, vp, alpha=0.001, floor=FLOOR)
+    assert verdict.passed, f"{wrap_mode}: {verdict}"
+    # reading the border voxels instead (clamp) is told apart
+    clamp = scene({"type": "raycast", "samples_per_voxel": 8.0, "termination": 0.0}, "clamp")
+    wrong = render_batches(clamp, clamp.integrator(), batches=4, spp=32, seed0=0)
+    assert not agreement(wrong, vp, alpha=0.001, floor=FLOOR)[0].passed
+
+
+def test_wrapped_lookup_matches_its_twin(rng):
+    # The kernel's wrapped lookup against the plain NumPy twin, far outside the box too.
+    from rcq.volume.grid import trilinear_ref
+    from rcq.volume.lookup import DataLookup
+
+    data = rng.uniform(0, 1, (5, 6, 7)).astype(np.float32)
+    u = rng.uniform(-3, 4, (4000, 3))
+    u[:8] = [[0, 0, 0], [1, 1, 1], [-1, 0.5, 0.5], [2, 0.5, 0.5], [0.5 / 7, 0.5, 0.5], [-0.5 / 7, 0.5, 0.5],
+             [1 + 0.5 / 7, 0.5, 0.5], [3.0, -2.0, 1.5]]  # faces, centres of border voxels, whole periods
+    for wrap in ("clamp", "repeat", "mirror"):
+        ours = np.array(DataLookup(data, wrap=wrap).eval(mi.Point3f(*u.T.astype(np.float32)))[0], dtype=np.float64)
+        u64 = u.astype(np.float32).astype(np.float64)
+        ref = trilinear_ref(data, u64, wrap)
+        np.testing.assert_allclose(ours, ref, atol=2e-5, err_msg=wrap)
+        # the shading stencil: value and central differences one voxel either side, wrapped alike
+        v, du = DataLookup(data, wrap=wrap).eval_gradient(mi.Point3f(*u.T.astype(np.float32)))
+        np.testing.assert_allclose(np.array(v, dtype=np.float64), ref, atol=2e-5, err_msg=wrap)
+        for k, n in enumerate((7, 6, 5)):
+            e = np.zeros(3)
+            e[k] = 1.0 / n
+            d_ref = (trilinear_ref(data, u64 + e, wrap) - trilinear_ref(data, u64 - e, wrap)) * n / 2
+            np.testing.assert_allclose(np.array(du[k], dtype=np.float64), d_ref, atol=2e-4, err_msg=wrap)
 
 
 @pytest.mark.parametrize("shape", [{"type": "sphere", "radius": 0.9}, {"type": "cube"}], ids=["sphere", "cube"])
