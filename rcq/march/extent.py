@@ -33,7 +33,7 @@ import numpy as np
 
 def shape_is_grid_box(shape, to_world: np.ndarray, rtol: float = 1e-5) -> bool:
     """Whether ``shape`` is a cube whose corners are the grid box's (``to_world``: unit cube -> world)."""
-    if shape.class_name() not in ("Cube",) and "cube" not in shape.class_name().lower():
+    if shape.class_name() != "Cube":
         return False
     params = mi.traverse(shape)
     if "vertex_positions" not in params:

@@ -29,9 +29,15 @@ def _data(n=12, seed=4):
     return np.clip(v, 0.05, None).astype(np.float32)
 
 
-def _scene(shape: dict, grid_to_world, integrator, sensor_medium=False, origin=(0.4, 3.2, 2.6)):
-    medium = {"type": "heterogeneous", "id": "med", "albedo": 0.0, "scale": 1.5,
-              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data()[..., None]), "to_world": grid_to_world}}
+def _scene(shape: dict, grid_to_world, integrator, sensor_medium=False, origin=(0.4, 3.2, 2.6), medium=None,
+           **gridvolume):
+    """The volume in ``shape``, seen against a white sky; ``medium`` replaces the heterogeneous one, and
+    ``gridvolume`` adds properties to its grid (``wrap_mode``)."""
+    medium = dict(medium) if medium is not None else {
+        "type": "heterogeneous", "albedo": 0.0, "scale": 1.5,
+        "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data()[..., None]), "to_world": grid_to_world,
+                    **gridvolume}}
+    medium["id"] = "med"
     sensor = {"type": "perspective", "fov": 50,
               "to_world": mi.ScalarTransform4f().look_at(origin=list(origin), target=[0, 0, 0], up=[0, 0, 1]),
               "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}},
@@ -137,18 +143,7 @@ def test_wrap_modes_agree_with_volpath(wrap_mode):
     small = mi.ScalarTransform4f().rotate([0, 0, 1], 30).rotate([1, 0, 0], 20).scale([0.5, 0.4, 0.45]) @ BOX
 
     def scene(integrator, wrap):
-        medium = {"type": "heterogeneous", "albedo": 0.0, "scale": 1.5,
-                  "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data()[..., None]), "to_world": small,
-                              "wrap_mode": wrap}}
-        return mi.load_dict({
-            "type": "scene", "integrator": integrator,
-            "sensor": {"type": "perspective", "fov": 50,
-                       "to_world": mi.ScalarTransform4f().look_at(origin=[0.4, 3.2, 2.6], target=[0, 0, 0],
-                                                                  up=[0, 0, 1]),
-                       "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}},
-                       "sampler": {"type": "independent", "sample_count": 1}},
-            "env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
-            "vol": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium}})
+        return _scene({"type": "cube"}, small, integrator, wrap_mode=wrap)
 
     vp_scene = scene({"type": "volpath", "max_depth": 1}, wrap_mode)
     vp = render_batches(vp_scene, vp_scene.integrator(), batches=BATCHES, spp=SPP, seed0=100)
@@ -192,16 +187,8 @@ def test_a_homogeneous_medium_agrees_with_volpath(shape):
     # Constant sigma_t = 0.9 inside the shape: T = exp(-0.9 chord). The one-voxel grid over the shape's
     # bounding box reads 0.9 everywhere; the extent is the shape's inside.
     def scene(integrator):
-        return mi.load_dict({
-            "type": "scene", "integrator": integrator,
-            "sensor": {"type": "perspective", "fov": 50,
-                       "to_world": mi.ScalarTransform4f().look_at(origin=[0.4, 3.2, 2.6], target=[0, 0, 0],
-                                                                  up=[0, 0, 1]),
-                       "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}},
-                       "sampler": {"type": "independent", "sample_count": 1}},
-            "env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
-            "vol": {**shape, "bsdf": {"type": "null"},
-                    "interior": {"type": "homogeneous", "sigma_t": 0.9, "albedo": 0.0}}})
+        return _scene(shape, BOX, integrator, medium={"type": "homogeneous", "sigma_t": 0.9, "albedo": 0.0})
+
     vp_scene = scene({"type": "volpath", "max_depth": 1})
     vp = render_batches(vp_scene, vp_scene.integrator(), batches=BATCHES, spp=SPP, seed0=100)
     rc_scene = scene({"type": "raycast", "termination": 0.0})
@@ -210,7 +197,7 @@ def test_a_homogeneous_medium_agrees_with_volpath(shape):
     assert verdict.passed, str(verdict)
     # a wrong extinction is told apart
     params = mi.traverse(rc_scene)
-    params["vol.interior_medium.sigma_t.value.value"] = 0.8
+    params["med.sigma_t.value.value"] = 0.8
     params.update()
     wrong = render_batches(rc_scene, rc_scene.integrator(), batches=4, spp=32, seed0=0)
     assert not agreement(wrong, vp, alpha=0.001, floor=FLOOR)[0].passed
