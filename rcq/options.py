@@ -143,6 +143,10 @@ OPTIONS: tuple[Option, ...] = (
     Option("opacity_correction", "boolean", True,
            "false: every sample gets the opacity of a whole voxel length whatever the step (the error the "
            "report's section 3.3 corrects; for demonstrations)"),
+    Option("volume_tf", "string", None,
+           "several volumes: a JSON object from a volume's shape id to its own TF options (`tf` and `tf_*`, "
+           "or a `.json` TF file name), replacing the integrator's TF for that volume; the others use the "
+           "integrator's"),
     Option("opacity_aov", "boolean", False, "also output the volume's opacity 1 - T as a channel after R, G, B"),
 )
 
@@ -294,6 +298,35 @@ class RaycastOptions:
         if cache is None or cache in _TF:
             out["tf"] = None if self.tf is None else self.tf.to_json()  # the TF as built, file contents included
         return json.dumps(out, sort_keys=True, default=list)
+
+    def volume_overrides(self) -> dict:
+        """``volume_tf`` parsed: shape id -> the TF options (``tf``, ``tf_*``) given for that volume."""
+        text = self._values["volume_tf"]
+        if text is None:
+            return {}
+        try:
+            table = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise _fail("volume_tf", "a JSON object {\"<shape id>\": {\"tf\": ..., \"tf_lo\": ...}}",
+                        text) from e
+        if not isinstance(table, dict):
+            raise _fail("volume_tf", "a JSON object from shape ids to TF options", text)
+        out = {}
+        for shape_id, tf in table.items():
+            tf = {"tf": tf} if isinstance(tf, str) else tf
+            if not isinstance(tf, dict) or not tf:
+                raise _fail("volume_tf", f"TF options or a .json file name for {shape_id!r}", tf)
+            stray = sorted(set(tf) - {"tf", *_TF_NAMES})
+            if stray:
+                raise OptionError(f"raycast: 'volume_tf' for {shape_id!r} gives {', '.join(map(repr, stray))}; "
+                                  f"only 'tf' and {', '.join(map(repr, _TF_NAMES))} can differ per volume")
+            out[str(shape_id)] = tf
+        return out
+
+    def for_volume(self, shape_id: str) -> "RaycastOptions":
+        """The options one volume is marched with: the integrator's, with the TF ``volume_tf`` gives it."""
+        tf = self.volume_overrides().get(shape_id)
+        return self if tf is None else self.with_(**tf)
 
     # -- mi.traverse ----------------------------------------------------------
     def traversable(self) -> dict:

@@ -18,15 +18,15 @@ import drjit as dr
 import mitsuba as mi
 
 from rcq.errors import OptionError, SceneError
-from rcq.march.extent import medium_intervals, shape_is_grid_box
+from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
 from rcq.march.lights import scene_lights, view_direction
-from rcq.march.march import MarchPlan, march
+from rcq.march.march import MarchPlan, march, march_volumes
 from rcq.march.scatter import make_source
 from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier
-from rcq.volume.grid import Grid, find_grid, volume_shapes
+from rcq.volume.grid import Grid, find_grids, volume_shapes
 from rcq.volume.preintegrate import make_table
 
 
@@ -62,11 +62,13 @@ class Cache:
 
 
 def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0), *, scatter=None,
-              caches: dict | None = None) -> MarchPlan:
+              caches: dict | None = None, with_color: bool | None = None) -> MarchPlan:
     """The march's pieces for ``opts`` on ``grid``: ``lights`` shade (or scatter, with
     ``scatter`` = (albedo, g) in physical mode); ``view`` is the direction towards
     the camera for pre-classified shading. ``caches`` (name -> :class:`Cache`)
-    keep what is expensive to build; None builds everything afresh."""
+    keep what is expensive to build; None builds everything afresh. ``with_color``:
+    whether the compositor carries colour (None: when this plan makes any; several
+    volumes share one compositor, coloured if any of them is)."""
     caches = caches if caches is not None else {name: Cache() for name in CACHES}
     inputs = json.dumps([[repr(li) for li in lights], [round(float(c), 6) for c in view], grid.scale])
     rgba = table = None
@@ -91,7 +93,8 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
         if skipper.fraction == 0.0:
             skipper = None  # nothing to skip: keep the kernel free of the block walk
     classify = None if opts.order == "preintegrated" else make_classifier(grid, opts, lights, rgba)
-    with_color = classify is not None or table is not None or source is not None
+    if with_color is None:
+        with_color = classify is not None or table is not None or source is not None
     comp = composite.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination, with_color)
     return MarchPlan(grid, opts, comp, classify=classify, table=table, source=source, skipper=skipper)
 
@@ -102,9 +105,12 @@ class VolumeRenderer:
     def __init__(self, options: RaycastOptions):
         self.options = options
         self._grid: Grid | None = None
+        #: every volume of the scene (``_grid`` is the first); one set of caches each
+        self._grids: list[Grid] = []
         self._grid_key = None
         self._box_path = True
         self.caches = {name: Cache() for name in CACHES}
+        self._volume_caches = [self.caches]
         #: When True, each render keeps the per-ray sample counts in
         #: ``last_steps`` (evaluated with the image, in the same kernel).
         self.count_samples = False
@@ -115,7 +121,12 @@ class VolumeRenderer:
         self.options = self.options.with_(**changes)
 
     def grid(self, scene) -> Grid:
-        """The scene's grid, rebuilt when the scene or its data changed."""
+        """The scene's (first) grid, rebuilt when the scene or its data changed."""
+        return self.grids(scene)[0]
+
+    def grids(self, scene) -> list[Grid]:
+        """The scene's grids, one per medium in the order of their shapes, rebuilt when the scene or its
+        data changed."""
         media = [mi.traverse(shape.interior_medium()) for shape in volume_shapes(scene)]
         tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value") if k in p]
         with dr.resume_grad():  # mi.render suspends gradients while integrators run
@@ -128,18 +139,40 @@ class VolumeRenderer:
         key = (id(scene), tuple(float(t[0]) if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
                                 else t.array.index for t in tensors))
         if self._grid is None or key != self._grid_key:
-            self._grid = None
-            for cache in self.caches.values():
-                cache.clear()
-            self._grid = find_grid(scene, self.options.data_format)
+            self._grid, self._grids = None, []
+            for caches in self._volume_caches:
+                for cache in caches.values():
+                    cache.clear()
+            grids = find_grids(scene, self.options.data_format)
+            self._check_volume_tf(grids)
+            self._volume_caches = [self.caches] + [{name: Cache() for name in CACHES} for _ in grids[1:]]
+            self._grid, self._grids = grids[0], grids
             self._grid_key = key
             # The medium's extent is its shape's inside (rcq.march.extent); a
-            # cube on the grid's box needs no ray tracing for it.
-            self._box_path = shape_is_grid_box(self._grid.shape, self._grid.to_world)
-            self._warn_about(scene, self._grid)
-        if self._grid.data_format != self.options.data_format:
-            self._grid.store(self.options.data_format)
-        return self._grid
+            # cube on the grid's box needs no ray tracing for it. Several
+            # volumes (or one medium in several shapes) take the walk of
+            # rcq.march.extent.media_pieces.
+            self._box_path = (len(grids) == 1 and len(grids[0].shapes) == 1
+                              and shape_is_grid_box(grids[0].shape, grids[0].to_world))
+            for g in grids:
+                self._warn_about(scene, g)
+        for g in self._grids:
+            if g.data_format != self.options.data_format:
+                g.store(self.options.data_format)
+        return self._grids
+
+    def _check_volume_tf(self, grids) -> None:
+        """``volume_tf`` names shapes of this scene, and every volume is in the same mode."""
+        overrides = self.options.volume_overrides()
+        ids = [s.id() for g in grids for s in g.shapes]
+        unknown = sorted(set(overrides) - set(ids))
+        if unknown:
+            raise OptionError(f"raycast: 'volume_tf' names {', '.join(map(repr, unknown))}, not a volume's "
+                              f"shape here; the volumes' shapes are {', '.join(map(repr, ids))}")
+        modes = {g.shape_id: self.options.for_volume(g.shape_id).physical for g in grids}
+        if len(set(modes.values())) > 1:
+            raise OptionError("raycast: every volume is rendered in physical mode or every one with a TF; "
+                              + ", ".join(f"{k!r} {'physical' if v else 'TF'}" for k, v in modes.items()))
 
     def _warn_about(self, scene, g: Grid) -> None:
         if not self.options.physical:
@@ -160,9 +193,9 @@ class VolumeRenderer:
                 stacklevel=3,
             )
 
-    def scattering(self, scene):
-        """(albedo, g) when single scattering is to be added, else None."""
-        g = self._grid
+    def scattering(self, scene, grid: Grid | None = None):
+        """(albedo, g) when single scattering is to be added to ``grid`` (the first), else None."""
+        g = self._grid if grid is None else grid
         if not self.options.physical or not g.albedo or g.albedo is None:
             return None
         if not scene_lights(scene):
@@ -183,23 +216,38 @@ class VolumeRenderer:
                     "emitter in the scene (the environment does not light the shading model)"
                 )
             return lights, view_direction(scene)
-        if self.scattering(scene) is not None:
+        if any(self.scattering(scene, g) is not None for g in self._grids):
             return scene_lights(scene), (0.0, 0.0, 1.0)
         return (), (0.0, 0.0, 1.0)
 
     def check(self, scene) -> None:
         """Raise the scene's problems (SceneError) before anything is traced."""
-        self.grid(scene)
+        self.grids(scene)
         self._lights_and_view(scene)
 
     def plan(self, scene) -> MarchPlan:
-        """The march's pieces for the current options and this scene, from the caches."""
-        grid = self.grid(scene)
+        """The march's pieces for the current options and this scene's (first) volume, from the caches."""
+        return self.plans(scene)[0]
+
+    def plans(self, scene) -> list[MarchPlan]:
+        """One plan per volume (its own TF from ``volume_tf``, its own caches), sharing one compositor."""
+        grids = self.grids(scene)
         lights, view = self._lights_and_view(scene)
-        return make_plan(grid, self.options, lights, view, scatter=self.scattering(scene), caches=self.caches)
+        if len(grids) == 1:
+            return [make_plan(grids[0], self.options, lights, view, scatter=self.scattering(scene),
+                              caches=self.caches)]
+        plans = [make_plan(g, self.options.for_volume(g.shape_id), lights, view,
+                           scatter=self.scattering(scene, g), caches=c)
+                 for g, c in zip(grids, self._volume_caches, strict=True)]
+        if len({p.compositor.with_color for p in plans}) > 1:  # one scatters, another does not
+            plans = [make_plan(g, self.options.for_volume(g.shape_id), lights, view,
+                               scatter=self.scattering(scene, g), caches=c, with_color=True)
+                     for g, c in zip(grids, self._volume_caches, strict=True)]
+        return plans
 
     def sample(self, scene, ray, active=True, sampler=None):
-        plan = self.plan(scene)
+        plans = self.plans(scene)
+        plan = plans[0]
         env = scene.environment()
         L_env = None
         if env is not None:
@@ -213,13 +261,23 @@ class VolumeRenderer:
         if self.options.jitter and sampler is not None:
             jitter = 1.0 - sampler.next_1d(active)  # in (0, 1]
         intervals = None
+        sensor_medium = None
         if not self._box_path:
-            g = plan.grid
             sensor_medium = scene.sensors()[0].get_medium() if scene.sensors() else None
-            inside0 = sensor_medium is not None and sensor_medium.ptr == g.medium.ptr
-            intervals = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
-        C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
-                            intervals=intervals)
+        if len(plans) > 1 or len(plan.grid.shapes) > 1:
+            media = [p.grid.medium for p in plans]
+            ptrs = [m.ptr for m in media]
+            start = ptrs.index(sensor_medium.ptr) if sensor_medium is not None and sensor_medium.ptr in ptrs else -1
+            pieces = media_pieces(scene, media, ray.o, ray.d, ray.maxt, active, start)
+            C, T, steps = march_volumes(plans, ray.o, ray.d, ray.maxt, active, pieces, background=bg,
+                                        jitter=jitter)
+        else:
+            if not self._box_path:
+                g = plan.grid
+                inside0 = sensor_medium is not None and sensor_medium.ptr == g.medium.ptr
+                intervals = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
+            C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
+                                intervals=intervals)
         if self.count_samples:
             self.last_steps = steps
             dr.schedule(steps)

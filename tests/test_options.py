@@ -44,6 +44,7 @@ CHANGED = {
     "shadow_samples_per_voxel": (1.0, {}),
     "opacity_correction": (False, {}),
     "opacity_aov": (True, {}),
+    "volume_tf": ('{"right": {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}}', {}),
 }
 
 
@@ -93,7 +94,8 @@ def test_cache_keys_follow_what_an_option_affects(name):
     if name == "tf":
         base = changed.with_(tf=WindowTF(0.2, 0.5))  # another window
     elif BY_NAME[name].default is None:
-        base = changed.with_(**{name: {"tf_points": "0 0 0 0 0; 1 1 1 1 0.5"}.get(name, 0.3)})
+        other = {"tf_points": "0 0 0 0 0; 1 1 1 1 0.5", "volume_tf": '{"left": "a.json"}'}
+        base = changed.with_(**{name: other.get(name, 0.3)})
     else:
         base = RaycastOptions(**needs)
     assert base.values[name] != changed.values[name] or name == "tf"

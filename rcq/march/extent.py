@@ -18,6 +18,18 @@ clips each to the medium's box. Non-convex shapes give several intervals;
 the camera starts inside when the sensor's medium is this one. Other shapes
 are crossed (rcq does not draw them).
 
+:func:`media_pieces` does the same for several media at once (several
+volumes, or one medium held by several shapes): one walk tracks the ray's
+current medium by volpath's rule, the interior of the shape entered or the
+exterior of the shape left at every medium-transition surface (other
+surfaces leave it as it was), and cuts the ray into pieces each in one
+medium, clipped to that medium's box. The pieces never overlap; where two
+shapes' insides do, the medium there is the one whose surface the ray
+crossed last, as in volpath (a sphere inside a cube, both with their own
+medium and no ``exterior``: inside the sphere its medium alone, and from
+the sphere's far side to the cube's far face none; with the sphere's
+``exterior`` the cube's medium, the cube's medium again there).
+
 :func:`shape_is_grid_box` tells when the shape is the grid's own box (a
 ``cube`` with the grid's corners): then the box test of
 :mod:`rcq.march.intervals` gives the same single interval at no ray
@@ -95,3 +107,83 @@ def medium_intervals(scene, shape, medium, o, d, maxt, active, inside0=False, k_
     t_in, t_out, _ = _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max)
     _, box_in, box_out = medium.intersect_aabb(mi.Ray3f(o, d))
     return [(dr.maximum(t_a, box_in), dr.minimum(t_b, box_out)) for t_a, t_b in zip(t_in, t_out, strict=True)]
+
+
+def transition_table(scene, media) -> list:
+    """``[(ShapePtr, interior index, exterior index), ...]`` for every medium-transition shape of ``scene``:
+    the index of its interior / exterior medium in ``media`` (-1: none, or a medium rcq does not render)."""
+    ptrs = [m.ptr for m in media]
+
+    def index(m):
+        return ptrs.index(m.ptr) if m is not None and m.ptr in ptrs else -1
+
+    return [(mi.ShapePtr(s), index(s.interior_medium()), index(s.exterior_medium()))
+            for s in scene.shapes() if s.is_medium_transition()]
+
+
+@dr.syntax
+def _walk_media(scene, table, o, d, maxt, active, start, k_max: int):
+    """Up to ``k_max`` pieces (``t_in``, ``t_out``, ``which`` lists) where the current medium is one of ours."""
+    width = dr.width(o)
+    t_in = [dr.full(mi.Float, dr.inf, width) for _ in range(k_max)]
+    t_out = [dr.full(mi.Float, -dr.inf, width) for _ in range(k_max)]
+    which = [dr.full(mi.Int32, -1, width) for _ in range(k_max)]
+    count = mi.UInt32(0)
+    current = mi.Int32(start)
+    begin = mi.Float(0.0)  # where the current piece began
+    ray = mi.Ray3f(o, d)
+    t_acc = mi.Float(0.0)
+    live = mi.Bool(active)
+    while dr.hint(live, label="rcq_media_walk"):
+        si = scene.ray_intersect(ray, live)
+        valid = si.is_valid()
+        t_hit = dr.select(valid, t_acc + si.t, dr.inf)
+        entering = dr.dot(si.n, ray.d) < 0.0
+        # volpath's rule: crossing a medium transition, the ray's medium becomes the shape's interior
+        # (entering) or exterior (leaving); other surfaces leave it as it is
+        nxt = mi.Int32(current)
+        for ptr, inner, outer in table:
+            nxt = dr.select(valid & (si.shape == ptr), dr.select(entering, inner, outer), nxt)
+        past = (t_hit >= maxt) | ~valid
+        ends = (current >= 0) & ((nxt != current) | past)
+        t_end = dr.minimum(t_hit, maxt)
+        for k in range(k_max):
+            here = ends & (count == k)
+            t_in[k] = dr.select(here, begin, t_in[k])
+            t_out[k] = dr.select(here, t_end, t_out[k])
+            which[k] = dr.select(here, current, which[k])
+        count = dr.select(ends, count + 1, count)
+        begin = dr.select(nxt != current, t_hit, begin)
+        current = nxt
+        live &= valid & (t_hit < maxt)
+        t_acc = dr.select(live, t_hit, t_acc)
+        ray = dr.select(live, si.spawn_ray(ray.d), ray)
+    return t_in, t_out, which, count
+
+
+def media_pieces(scene, media, o, d, maxt, active, start=-1, k_max: int | None = None):
+    """The pieces ``[(t_in, t_out, which), ...]`` of the rays ``o + t d`` in ray order, each inside one
+    medium ``media[which]`` (``mi.Int32``; -1 and ``t_in > t_out``: an empty piece), clipped to that
+    medium's world-axis-aligned box.
+
+    The medium along the ray is volpath's: it starts as ``media[start]`` (the
+    sensor's medium; -1: none) and becomes, at every medium-transition surface
+    the ray crosses, that shape's interior (entering) or exterior (leaving).
+    Where two shapes overlap, the medium is therefore the one whose surface
+    was crossed last, as in volpath; the pieces never overlap.
+    """
+    table = transition_table(scene, media)
+    if k_max is None:
+        *_, count = _walk_media(scene, table, o, d, maxt, active, start, 1)
+        k_max = max(int(dr.max(count)[0]) if dr.width(count) else 0, 1)
+    t_in, t_out, which, _ = _walk_media(scene, table, o, d, maxt, active, start, k_max)
+    ray = mi.Ray3f(o, d)
+    boxes = [m.intersect_aabb(ray)[1:] for m in media]
+    out = []
+    for a, b, w in zip(t_in, t_out, which, strict=True):
+        lo, hi = mi.Float(a), mi.Float(b)
+        for v, (box_in, box_out) in enumerate(boxes):
+            lo = dr.select(w == v, dr.maximum(a, box_in), lo)
+            hi = dr.select(w == v, dr.minimum(b, box_out), hi)
+        out.append((lo, hi, w))
+    return out

@@ -123,6 +123,33 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     return C, T, taken
 
 
+def march_volumes(plans: list, o, d, maxt, active, pieces, background=None, jitter=None):
+    """Several volumes along the same rays, composited in ray order with one compositing state.
+
+    ``plans[v]`` marches volume v; ``pieces`` are the rays' pieces ``[(t_in,
+    t_out, which), ...]`` in ray order (:func:`rcq.march.extent.media_pieces`:
+    ``which`` is the volume a piece lies in, pieces never overlap). Each
+    piece is marched exactly as a one-volume interval is (its own segments,
+    jitter and skipping), by its volume's plan; front to back in ray order,
+    back to front in reverse, so that the result is the single-volume
+    compositing of the concatenated sample sequence. Every plan must share
+    the compositor's configuration (``plans[0].compositor`` opens and closes
+    the state). Returns ``(C, T, steps)`` as :func:`march`.
+    """
+    comp = plans[0].compositor
+    frames = [local_ray(p.grid.to_local, o, d)[:2] for p in plans]
+    active = mi.Bool(active)
+    acc = comp.init(dr.width(o), background)
+    taken = mi.Float(0.0)
+    for t0, t1, which in (reversed(pieces) if comp.reverse else pieces):
+        for v, plan in enumerate(plans):
+            a, b = frames[v]
+            acc, steps = _march_interval(plan, acc, a, b, o, d, t0, t1, active & (which == v) & (t1 > t0), jitter)
+            taken += steps
+    C, T = comp.finish(acc)
+    return C, T, taken
+
+
 @dr.syntax
 def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
     """One interval [t0, t1] of the rays (unit-cube frame ``a + t b``, world ``o + t d``), composited onto ``acc``."""

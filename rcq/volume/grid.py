@@ -37,6 +37,8 @@ class Grid:
     #: the Mitsuba shape that holds the medium as its interior, and the medium
     shape: object = field(default=None, repr=False)
     medium: object = field(default=None, repr=False)
+    #: every shape whose interior is this medium (usually just ``shape``)
+    shapes: list = field(default_factory=list, repr=False)
     phase_g: float | None = 0.0  # HG g (0: isotropic); None: a phase function raycast does not know
     phase_name: str = "IsotropicPhaseFunction"
     #: the data as stored for the kernel (:class:`rcq.volume.lookup.DataLookup`), in ``data_format``
@@ -149,20 +151,48 @@ def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     return np.full((1, 1, 1), sigma[0], dtype=np.float32), np.linalg.inv(to_world)
 
 
+def _no_volume() -> SceneError:
+    return SceneError(
+        "the scene has no volume. Add a shape (e.g. a 'cube') with a 'null' BSDF "
+        "whose 'interior' is a 'heterogeneous' medium with a 'gridvolume' as 'sigma_t'."
+    )
+
+
 def find_grid(scene, data_format: str = "float32") -> Grid:
-    """The scene's single medium as a grid (a homogeneous one: one voxel), checked, stored for its lookup."""
+    """The scene's single medium as a grid (a homogeneous one: one voxel), checked, stored for its lookup.
+
+    A scene with several media is refused here (naming their shapes); the
+    renderer reads them all with :func:`find_grids`."""
     shapes = volume_shapes(scene)
     if not shapes:
-        raise SceneError(
-            "the scene has no volume. Add a shape (e.g. a 'cube') with a 'null' BSDF "
-            "whose 'interior' is a 'heterogeneous' medium with a 'gridvolume' as 'sigma_t'."
-        )
+        raise _no_volume()
     if len(shapes) > 1:
         raise SceneError(
-            f"the scene has {len(shapes)} media ({', '.join(repr(s.id()) for s in shapes)}); the ray caster "
-            "renders exactly one"
+            f"the scene has {len(shapes)} media ({', '.join(repr(s.id()) for s in shapes)}); this reader "
+            "takes exactly one (the renderer reads several with find_grids)"
         )
-    shape = shapes[0]
+    return _grid_of(shapes[0], data_format)
+
+
+def find_grids(scene, data_format: str = "float32") -> list[Grid]:
+    """Every medium of the scene as a grid, in the order of its shapes: one per medium (a medium that is
+    the interior of several shapes is read once; its ``shape`` is the first, ``shapes`` all)."""
+    shapes = volume_shapes(scene)
+    if not shapes:
+        raise _no_volume()
+    grids: list[Grid] = []
+    for shape in shapes:
+        ptr = shape.interior_medium().ptr
+        same = [g for g in grids if g.medium.ptr == ptr]
+        if same:
+            same[0].shapes.append(shape)
+            continue
+        grids.append(_grid_of(shape, data_format))
+    return grids
+
+
+def _grid_of(shape, data_format: str) -> Grid:
+    """The interior medium of ``shape`` as a grid, checked, stored for its lookup."""
     med = shape.interior_medium()
     params = mi.traverse(med)
     homogeneous = med.class_name() == "HomogeneousMedium"
@@ -207,6 +237,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
         albedo=albedo,
         shape_id=shape.id(),
         shape=shape,
+        shapes=[shape],
         medium=med,
         phase_g=phase_g,
         phase_name=phase_name,

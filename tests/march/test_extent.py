@@ -203,13 +203,23 @@ def test_a_homogeneous_medium_agrees_with_volpath(shape):
     assert not agreement(wrong, vp, alpha=0.001, floor=FLOOR)[0].passed
 
 
-def test_two_media_are_refused_naming_both_shapes():
+def test_two_media_are_refused_by_the_one_grid_reader_naming_both_shapes():
+    # find_grid (the exact plugin's reader) takes one medium; the renderer reads several (test_volumes.py)
     from rcq.errors import SceneError
+    from rcq.volume.grid import find_grid
 
     med = {"type": "homogeneous", "sigma_t": 0.5}
     scene = mi.load_dict({"type": "scene",
                           "left": {"type": "sphere", "center": [-2, 0, 0], "bsdf": {"type": "null"}, "interior": med},
                           "right": {"type": "sphere", "center": [2, 0, 0], "bsdf": {"type": "null"},
-                                    "interior": dict(med)}})
+                                    "interior": {**med, "sigma_t": 0.6}}})
     with pytest.raises(SceneError, match="2 media \\('left', 'right'\\)"):
-        mi.load_dict({"type": "raycast"}).renderer.grid(scene)
+        find_grid(scene)
+    assert len(mi.load_dict({"type": "raycast"}).renderer.grids(scene)) == 2
+    # Mitsuba makes one medium of two equal definitions: one grid, held by both shapes
+    same = mi.load_dict({"type": "scene",
+                         "left": {"type": "sphere", "center": [-2, 0, 0], "bsdf": {"type": "null"}, "interior": med},
+                         "right": {"type": "sphere", "center": [2, 0, 0], "bsdf": {"type": "null"},
+                                   "interior": dict(med)}})
+    grids = mi.load_dict({"type": "raycast"}).renderer.grids(same)
+    assert len(grids) == 1 and [s.id() for s in grids[0].shapes] == ["left", "right"]
