@@ -72,9 +72,6 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     caches = caches if caches is not None else {name: Cache() for name in CACHES}
     inputs = json.dumps([[repr(li) for li in lights], [round(float(c), 6) for c in view], grid.scale])
     rgba = table = None
-    if opts.order == "pre" and grid.wrap != "clamp":
-        raise SceneError(f"order='pre' reads its RGBA grid clamped at the border; this gridvolume's wrap_mode is "
-                         f"{grid.wrap!r}: use order='post' or 'preintegrated', or wrap_mode='clamp'")
     if opts.order == "pre":
         rgba = caches["classified"].get(opts.key("classified") + inputs,
                                         lambda: classified_lookup(grid, opts, lights, view))
@@ -86,10 +83,11 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
         source = make_source(grid, lights, scatter[0], scatter[1],
                              dr.opaque(mi.Float, grid.voxel_length / f_shadow))
     skipper = None
-    if opts.empty_space_skipping and grid.wrap == "clamp":  # the block bounds assume clamped borders
+    if opts.empty_space_skipping:  # the block bounds and the walk follow the wrap mode (rcq.march.skip)
         key = opts.key("skip") + inputs + (opts.key("table") if table is not None else "")
         skipper = caches["skip"].get(
-            key, lambda: Skipper(empty_blocks(grid, opts, classified=rgba, table=table), grid.resolution))
+            key, lambda: Skipper(empty_blocks(grid, opts, classified=rgba, table=table), grid.resolution,
+                                 wrap=grid.wrap))
         if skipper.fraction == 0.0:
             skipper = None  # nothing to skip: keep the kernel free of the block walk
     classify = None if opts.order == "preintegrated" else make_classifier(grid, opts, lights, rgba)

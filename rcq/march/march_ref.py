@@ -58,7 +58,7 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
             if rgba is None:
                 rgb, alpha = _post_ref(grid, opts, p, o + d * (0.5 * (s + e))[:, None], -d, lights)
             else:
-                rgb, alpha = goss_or_trilinear_ref(rgba, p, opts.interpolation)
+                rgb, alpha = goss_or_trilinear_ref(rgba, p, opts.interpolation, grid.wrap)
             with np.errstate(divide="ignore"):
                 tau = -np.log1p(-alpha) * length / voxel_length
             tau = np.where(live, tau, 0.0)
@@ -70,13 +70,13 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
     return (None if opts.tf is None else C), T
 
 
-def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str):
-    """float64 resampling of a pre-classified grid at unit-cube points p.
+def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str, wrap: str = "clamp"):
+    """float64 resampling of a pre-classified grid at unit-cube points p (beyond the box as ``wrap``).
 
     ``trilinear``: each channel interpolated. ``goss``: ``rgba`` holds the
     opacity-weighted colour; colour = sum w a c / sum w a, 0 where sum w a = 0.
     """
-    ch = [trilinear_ref(rgba[..., j], p) for j in range(4)]
+    ch = [trilinear_ref(rgba[..., j], p, wrap) for j in range(4)]
     alpha = ch[3]
     rgb = np.stack(ch[:3], axis=-1)
     if interpolation == "goss":

@@ -42,22 +42,23 @@ from rcq.volume.grid import Grid
 BLOCK = 8
 
 
-def _outside_ends(a: np.ndarray, axis: int, k: int):
-    """The voxels just outside each block along ``axis``, clamped: bk - 1 (0 for
-    the first block) and bk + k (L - 1 for the last), by basic slicing (no
-    fancy-indexed copy of the grid)."""
+def _outside_ends(a: np.ndarray, axis: int, k: int, wrap: str = "clamp"):
+    """The voxels just outside each block along ``axis``: bk - 1 and bk + k, where the first block's
+    voxel -1 and the last block's voxel L are what the wrap mode reads there (clamp and mirror: 0 and
+    L - 1; repeat: L - 1 and 0), by basic slicing (no fancy-indexed copy of the grid)."""
     L = a.shape[axis]
     B = -(-L // k)
 
     def sl(*args):
         return a[(slice(None),) * axis + (slice(*args),)]
 
-    before = np.concatenate([sl(0, 1), sl(k - 1, (B - 1) * k, k)], axis=axis)
-    after = np.concatenate([sl(k, (B - 1) * k + 1, k), sl(L - 1, L)], axis=axis)
+    first, last = (sl(L - 1, L), sl(0, 1)) if wrap == "repeat" else (sl(0, 1), sl(L - 1, L))
+    before = np.concatenate([first, sl(k - 1, (B - 1) * k, k)], axis=axis)
+    after = np.concatenate([sl(k, (B - 1) * k + 1, k), last], axis=axis)
     return before, after
 
 
-def _block_extrema(values: np.ndarray, k: int):
+def _block_extrema(values: np.ndarray, k: int, wrap: str = "clamp"):
     """Per-block (min, max) of the values within each block plus one voxel around it.
 
     Block b along an axis of length L holds voxels [bk, bk + k); its samples
@@ -67,12 +68,19 @@ def _block_extrema(values: np.ndarray, k: int):
     taken axis by axis: the block's own extrema (``reduceat``, which also
     handles a ragged last block) and the two voxels beyond its ends. Each
     pass shrinks the array k times, and no copy of the full grid is made.
+
+    ``wrap``: what the lookup reads beyond the border (the gridvolume's
+    ``wrap_mode``). Under ``repeat`` voxel -1 is voxel L - 1 and voxel L is
+    voxel 0; under ``mirror`` (index i -> 2L - 1 - i on odd periods) they
+    are voxels 0 and L - 1, as under ``clamp``. A point beyond the box reads
+    what a point inside reads (:class:`Skipper` maps it there), so these
+    bounds cover every lookup of the wrapped grid.
     """
     mn, mx = values, values
     for axis in (2, 1, 0):
         starts = np.arange(0, values.shape[axis], k)
-        b_mn, a_mn = _outside_ends(mn, axis, k)
-        b_mx, a_mx = _outside_ends(mx, axis, k)
+        b_mn, a_mn = _outside_ends(mn, axis, k, wrap)
+        b_mx, a_mx = _outside_ends(mx, axis, k, wrap)
         mn = np.minimum(np.minimum.reduceat(mn, starts, axis=axis), np.minimum(b_mn, a_mn))
         mx = np.maximum(np.maximum.reduceat(mx, starts, axis=axis), np.maximum(b_mx, a_mx))
     return mn, mx
@@ -80,9 +88,10 @@ def _block_extrema(values: np.ndarray, k: int):
 
 def data_bounds(grid: Grid, k: int = BLOCK):
     """The data's per-block (min, max), computed once per grid (they do not depend on the TF)."""
-    if k not in grid.block_bounds:
-        grid.block_bounds[k] = _block_extrema(grid.data, k)
-    return grid.block_bounds[k]
+    key = (k, grid.wrap)
+    if key not in grid.block_bounds:
+        grid.block_bounds[key] = _block_extrema(grid.data, k, grid.wrap)
+    return grid.block_bounds[key]
 
 
 def _zero_corner(table) -> float:
@@ -121,7 +130,7 @@ def empty_blocks(grid: Grid, opts, k: int = BLOCK, *, classified=None, table=Non
         _, mx = data_bounds(grid, k)
         return stored(mx) <= _zero_corner(table)
     if opts.order == "pre":
-        _, mx = _block_extrema(classified.channel_host(3), k)
+        _, mx = _block_extrema(classified.channel_host(3), k, grid.wrap)
         return mx <= 0.0
     mn, mx = (stored(m) for m in data_bounds(grid, k))
     # float32 interpolation of values in [mn, mx] stays within a few ulps of
@@ -136,10 +145,17 @@ class Skipper:
     :meth:`for_ray` does the per-ray work once, before the walk's loop; each
     step then costs a block index, one gather and three fused plane
     distances.
+
+    ``wrap`` (the gridvolume's ``wrap_mode``): beyond the box, a point lies
+    in the block its wrapped coordinate lies in (``repeat``: u - floor(u);
+    ``mirror``: u modulo 2, reflected to 2 - u on the second half, where the
+    trilinear lookup reads the same corners with the same weights), and the
+    ray leaves that block's image in the period it is in. ``clamp`` keeps
+    the border block (its bounds cover the clamped reads).
     """
 
-    def __init__(self, empty: np.ndarray, resolution, k: int = BLOCK):
-        self.k = k
+    def __init__(self, empty: np.ndarray, resolution, k: int = BLOCK, wrap: str = "clamp"):
+        self.k, self.wrap = k, wrap
         self.nb = empty.shape[::-1]  # (BX, BY, BZ)
         self.res = resolution  # (X, Y, Z)
         self.flags = mi.Float(empty.astype(np.float32).ravel())
@@ -162,6 +178,9 @@ class Skipper:
             side = dr.select(b[i] > 0.0, 1.0, 0.0)
             per_axis.append((flat, inv, side, k / res[i], res[i] / k, float(nb[i] - 1)))
 
+        if self.wrap != "clamp":
+            return self._wrapped_step(a, per_axis)
+
         def step(p):
             # select, not clip: a NaN point (masked lanes) must give a valid index too
             blk = [dr.floor(p[i] * ax[4]) for i, ax in enumerate(per_axis)]
@@ -173,6 +192,34 @@ class Skipper:
                 plane = dr.minimum((blk[i] + side) * size, 1.0)
                 t_i = dr.select(flat, dr.inf, (plane - a[i]) * inv)
                 t = t_i if t is None else dr.minimum(t, t_i)
+            return empty, t
+
+        return step
+
+    def _wrapped_step(self, a, per_axis):
+        """``step`` for ``repeat`` and ``mirror`` (see the class docstring)."""
+        nb, flags, mirror = self.nb, self.flags, self.wrap == "mirror"
+
+        def step(p):
+            blk, t = [], None
+            for i, (flat, inv, side, size, per_block, last) in enumerate(per_axis):
+                period = 2.0 if mirror else 1.0
+                base = period * dr.floor(p[i] * (1.0 / period))
+                q = p[i] - base
+                reflected = (q > 1.0) if mirror else mi.Bool(False)
+                u = dr.select(reflected, 2.0 - q, q)
+                v = dr.floor(u * per_block)
+                v = dr.minimum(dr.select(v > 0.0, v, 0.0), last)  # also a NaN point (masked lanes)
+                blk.append(v)
+                lo, hi = v * size, dr.minimum((v + 1.0) * size, 1.0)
+                # the block's faces where the ray is: this period's image of [lo, hi]
+                face_lo = dr.select(reflected, base + 2.0 - hi, base + lo)
+                face_hi = dr.select(reflected, base + 2.0 - lo, base + hi)
+                plane = dr.select(side > 0.0, face_hi, face_lo)
+                t_i = dr.select(flat, dr.inf, (plane - a[i]) * inv)
+                t = t_i if t is None else dr.minimum(t, t_i)
+            bx, by, bz = (mi.UInt32(v) for v in blk)
+            empty = dr.gather(mi.Float, flags, (bz * nb[1] + by) * nb[0] + bx) > 0.5
             return empty, t
 
         return step

@@ -90,23 +90,59 @@ def padded_strides(res):
     return (1, PX, PX * PY)
 
 
+def wrapped_corners(p, res, strides, wrap: str, offsets):
+    """Per axis, the padded-grid index term of each corner offset (``{offset: UInt32}``), each index
+    wrapped as ``wrap`` (``repeat``, ``mirror``) wraps it, and the weights ``[fx, fy, fz]``."""
+    idx, w = [], []
+    for axis in range(3):
+        n = float(res[axis])
+        x = dr.fma(p[axis], n, -0.5)
+        x = dr.select(dr.isfinite(x), x, -0.5)  # a missed ray's point at t = inf reads a valid index
+        x0 = dr.floor(x)
+        w.append(x - x0)
+        per = {}
+        for o in offsets:
+            i = x0 + float(o)
+            period = n if wrap == "repeat" else 2.0 * n
+            q = i - period * dr.floor(i / period)
+            # The vectorised division may round i / period across an integer: one period back.
+            q = dr.select(q < 0.0, q + period, dr.select(q >= period, q - period, q))
+            m = q if wrap == "repeat" else dr.select(q < n, q, 2.0 * n - 1.0 - q)  # mirror: reflected
+            m = dr.clip(m, 0.0, n - 1.0)
+            per[o] = mi.UInt32(m + float(PAD)) * strides[axis]
+        idx.append(per)
+    return idx, w
+
+
 class ChannelLookup:
     """Trilinear lookup of a padded, interleaved float32 grid of C channels (the pre-classified RGBA).
 
     ``array``: (Z + 2 PAD, Y + 2 PAD, X + 2 PAD, C) flattened, on the device;
     the padding holds copies of the border voxels. Same conventions and the
     same nested ``lerp`` as :class:`DataLookup`; one gather per corner and
-    channel.
+    channel. ``wrap``: beyond the box, as :class:`DataLookup` (the padding
+    is then not read).
     """
 
-    def __init__(self, array, res, channels: int):
+    def __init__(self, array, res, channels: int, wrap: str = "clamp"):
         self.array, self.res, self.channels = array, tuple(res), int(channels)
         self.strides = padded_strides(self.res)
+        self.wrap = wrap
 
     def eval(self, p):
         """The C channels at unit-cube points p (a list, as ``Texture3f.eval`` returns)."""
-        base, w = _cell(p, self.res, self.strides)
         C = self.channels
+        if self.wrap != "clamp":
+            (ix, iy, iz), (fx, fy, fz) = wrapped_corners(p, self.res, self.strides, self.wrap, (0, 1))
+            out = []
+            for c in range(C):
+                def at(i, j, k, c=c):
+                    return dr.gather(mi.Float, self.array, (ix[i] + iy[j] + iz[k]) * C + c)
+                c00, c10 = _lerp(at(0, 0, 0), at(1, 0, 0), fx), _lerp(at(0, 1, 0), at(1, 1, 0), fx)
+                c01, c11 = _lerp(at(0, 0, 1), at(1, 0, 1), fx), _lerp(at(0, 1, 1), at(1, 1, 1), fx)
+                out.append(_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz))
+            return out
+        base, w = _cell(p, self.res, self.strides)
         return [_trilinear(lambda idx, c=c: dr.gather(mi.Float, self.array, idx * C + c), base, w, self.strides)
                 for c in range(C)]
 
@@ -221,24 +257,7 @@ class DataLookup:
     def _wrapped(self, p, offsets):
         """``(at, w)`` for ``repeat`` and ``mirror``: ``at(i, j, k)`` reads the voxel at offsets (i, j, k)
         from the cell's corner, each axis's index wrapped; w the weights."""
-        idx, w = [], []
-        for axis in range(3):
-            n = float(self.res[axis])
-            x = dr.fma(p[axis], n, -0.5)
-            x = dr.select(dr.isfinite(x), x, -0.5)  # a missed ray's point at t = inf reads a valid index
-            x0 = dr.floor(x)
-            w.append(x - x0)
-            per = {}
-            for o in offsets:
-                i = x0 + float(o)
-                period = n if self.wrap == "repeat" else 2.0 * n
-                q = i - period * dr.floor(i / period)
-                # The vectorised division may round i / period across an integer: one period back.
-                q = dr.select(q < 0.0, q + period, dr.select(q >= period, q - period, q))
-                m = q if self.wrap == "repeat" else dr.select(q < n, q, 2.0 * n - 1.0 - q)  # mirror: reflected
-                m = dr.clip(m, 0.0, n - 1.0)
-                per[o] = mi.UInt32(m + float(PAD)) * self.strides[axis]
-            idx.append(per)
+        idx, w = wrapped_corners(p, self.res, self.strides, self.wrap, offsets)
         cache = {}
 
         def at(ix, iy, iz):
