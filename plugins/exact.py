@@ -38,9 +38,9 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
     def sample(self, scene, sampler, ray, medium=None, active=True):
         if self._grid is None:
             self._grid = find_grid(scene)
-            if self._grid.wrap != "clamp":
-                raise OptionError(f"rcq_exact integrates a clamped gridvolume; this one's wrap_mode is "
-                                  f"{self._grid.wrap!r}")
+            if self._grid.wrap != "clamp" or self._grid.filter != "trilinear":
+                raise OptionError(f"rcq_exact integrates a clamped trilinear gridvolume; this one's wrap_mode "
+                                  f"is {self._grid.wrap!r}, its filter_type {self._grid.filter!r}")
         o = np.array(ray.o, dtype=np.float64).T
         d = np.array(ray.d, dtype=np.float64).T
         T = mi.Float(np.exp(-optical_depth_exact(self._grid, o, d)).astype(np.float32))

@@ -1,7 +1,8 @@
 """float64 NumPy twin of :func:`rcq.march.march.march`.
 
 Written as plainly as possible: the same segments (:mod:`rcq.march.segments`,
-in float64), the same lookup conventions (:func:`trilinear_ref`),
+in float64), the same lookup conventions (:func:`~rcq.volume.grid.lookup_ref`: the
+gridvolume's filter and wrap mode),
 the same classification (``tf.eval_ref``), compositing with exact
 ``log1p``/``expm1`` and a running float64 transmittance.
 """
@@ -15,7 +16,7 @@ from rcq.march.intervals import unit_box_interval_ref
 from rcq.options import RaycastOptions
 from rcq.volume.classify import classify_shade_ref, classify_voxels_ref
 from rcq.volume.gradient import gradient_ref
-from rcq.volume.grid import Grid, trilinear_ref
+from rcq.volume.grid import Grid, lookup_ref
 
 
 def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), view=(0.0, 0.0, 1.0)):
@@ -53,12 +54,12 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
         length = e - s
         p = a + b * (0.5 * (s + e))[:, None]
         if opts.tf is None:
-            tau = np.maximum(trilinear_ref(data, p, grid.wrap), 0.0) * scale * length
+            tau = np.maximum(lookup_ref(data, p, grid.wrap, grid.filter), 0.0) * scale * length
         else:
             if rgba is None:
                 rgb, alpha = _post_ref(grid, opts, p, o + d * (0.5 * (s + e))[:, None], -d, lights)
             else:
-                rgb, alpha = goss_or_trilinear_ref(rgba, p, opts.interpolation, grid.wrap)
+                rgb, alpha = goss_or_trilinear_ref(rgba, p, opts.interpolation, grid.wrap, grid.filter)
             with np.errstate(divide="ignore"):
                 tau = -np.log1p(-alpha) * length / voxel_length
             tau = np.where(live, tau, 0.0)
@@ -70,13 +71,14 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
     return (None if opts.tf is None else C), T
 
 
-def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str, wrap: str = "clamp"):
+def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str, wrap: str = "clamp",
+                          filter: str = "trilinear"):
     """float64 resampling of a pre-classified grid at unit-cube points p (beyond the box as ``wrap``).
 
     ``trilinear``: each channel interpolated. ``goss``: ``rgba`` holds the
     opacity-weighted colour; colour = sum w a c / sum w a, 0 where sum w a = 0.
     """
-    ch = [trilinear_ref(rgba[..., j], p, wrap) for j in range(4)]
+    ch = [lookup_ref(rgba[..., j], p, wrap, filter) for j in range(4)]
     alpha = ch[3]
     rgb = np.stack(ch[:3], axis=-1)
     if interpolation == "goss":
@@ -88,6 +90,6 @@ def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str, w
 def _post_ref(grid: Grid, opts: RaycastOptions, p, x, V, lights):
     """float64 resample -> classify -> shade at unit-cube points p (world x)."""
     data = grid.stored_data()
-    v = trilinear_ref(data, p, grid.wrap)
-    g = gradient_ref(data, p, grid.to_local[:3, :3], grid.wrap) if opts.needs_gradient else None
+    v = lookup_ref(data, p, grid.wrap, grid.filter)
+    g = gradient_ref(data, p, grid.to_local[:3, :3], grid.wrap, grid.filter) if opts.needs_gradient else None
     return classify_shade_ref(grid, opts, v, g, V, x, lights)

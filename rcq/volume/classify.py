@@ -161,7 +161,8 @@ def classify_voxels_ref(grid: Grid, opts: RaycastOptions, lights, view) -> np.nd
     u = np.stack([(i + 0.5) / X, (j + 0.5) / Y, (k + 0.5) / Z], axis=-1)
     x = u @ grid.to_world[:3, :3].T + grid.to_world[:3, 3]
     v = grid.stored_data().astype(np.float64)
-    g = gradient_ref(grid.stored_data(), u, grid.to_local[:3, :3], grid.wrap) if opts.needs_gradient else None
+    g = (gradient_ref(grid.stored_data(), u, grid.to_local[:3, :3], grid.wrap, grid.filter)
+         if opts.needs_gradient else None)
     rgb, alpha = classify_shade_ref(grid, opts, v, g, np.asarray(view, dtype=np.float64), x, lights)
     if opts.storage_bits:
         rgb, alpha = store_ref(rgb, alpha, opts.storage_bits, opts.alpha_encoding)
@@ -175,7 +176,7 @@ def classified_lookup(grid: Grid, opts: RaycastOptions, lights, view) -> Channel
     like the data grid (:mod:`rcq.volume.lookup`)."""
     flat = classify_voxels(grid, opts, lights, view, pad=PAD)
     dr.eval(flat)
-    return ChannelLookup(flat, grid.resolution, 4, wrap=grid.wrap)
+    return ChannelLookup(flat, grid.resolution, 4, wrap=grid.wrap, filter=grid.filter)
 
 
 def make_classifier(grid: Grid, opts: RaycastOptions, lights=(), rgba: ChannelLookup | None = None):

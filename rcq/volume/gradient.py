@@ -14,7 +14,7 @@ from __future__ import annotations
 import mitsuba as mi
 import numpy as np
 
-from rcq.volume.grid import trilinear_ref
+from rcq.volume.grid import lookup_ref
 
 
 def gradient(tex, p, resolution, A, with_value: bool = False):
@@ -42,8 +42,9 @@ def gradient(tex, p, resolution, A, with_value: bool = False):
     return (v, g) if with_value else g
 
 
-def gradient_ref(data, u, A, wrap: str = "clamp"):
-    """float64 twin of :func:`gradient` (``data`` (Z, Y, X), ``u`` (..., 3))."""
+def gradient_ref(data, u, A, wrap: str = "clamp", filter: str = "trilinear"):
+    """float64 twin of :func:`gradient` (``data`` (Z, Y, X), ``u`` (..., 3)), the lookups with the
+    gridvolume's ``wrap`` and ``filter`` (nearest: differences of the neighbouring voxels)."""
     Z, Y, X = data.shape
     res = (X, Y, Z)
     u = np.asarray(u, dtype=np.float64)
@@ -51,6 +52,6 @@ def gradient_ref(data, u, A, wrap: str = "clamp"):
     for k in range(3):
         e = np.zeros(3)
         e[k] = 1.0 / res[k]
-        du.append((trilinear_ref(data, u + e, wrap) - trilinear_ref(data, u - e, wrap)) * 0.5 * res[k])
+        du.append((lookup_ref(data, u + e, wrap, filter) - lookup_ref(data, u - e, wrap, filter)) * 0.5 * res[k])
     du = np.stack(du, axis=-1)
     return du @ np.asarray(A, dtype=np.float64)

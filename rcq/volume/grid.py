@@ -34,6 +34,8 @@ class Grid:
     shape_id: str = ""
     #: what the lookup reads beyond the box: the gridvolume's wrap_mode, read from its lookups
     wrap: str = "clamp"
+    #: how it reads between voxel centres: the gridvolume's filter_type (trilinear, nearest), read alike
+    filter: str = "trilinear"
     #: the Mitsuba shape that holds the medium as its interior, and the medium
     shape: object = field(default=None, repr=False)
     medium: object = field(default=None, repr=False)
@@ -88,7 +90,7 @@ class Grid:
             self.data = padded[PAD:-PAD, PAD:-PAD, PAD:-PAD]
 
         try:
-            self.lookup = DataLookup(self.data, data_format, adopt=adopt, wrap=self.wrap)
+            self.lookup = DataLookup(self.data, data_format, adopt=adopt, wrap=self.wrap, filter=self.filter)
         except Exception:
             self.data_format = None  # nothing usable: the next render tries again (and says why)
             raise
@@ -251,8 +253,9 @@ def _grid_of(shape, data_format: str) -> Grid:
 
 def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> None:
     """Compare our lookup with the medium's own sigma_t at random points beyond the grid's box (where a
-    rotated grid's bounding box and its wrap mode reach) and inside it; sets ``grid.wrap`` to the
-    gridvolume's wrap mode, the one whose twin matches Mitsuba there."""
+    rotated grid's bounding box and its wrap mode reach) and inside it; sets ``grid.filter`` and
+    ``grid.wrap`` to the gridvolume's ``filter_type`` and ``wrap_mode``, the pair whose twin
+    (:func:`lookup_ref`) matches Mitsuba there."""
     rng = np.random.default_rng(seed)
     inside = rng.uniform(0.02, 0.98, size=(n, 3))
     outside = rng.uniform(-1.6, 2.6, size=(8 * n, 3))
@@ -267,22 +270,24 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> No
         theirs = np.array(sigma_t)
         return theirs[0] if theirs.ndim == 2 else theirs
 
-    theirs = mitsuba(outside)
-    errs = {w: float(np.abs(trilinear_ref(grid.data, outside, w) * grid.scale - theirs).max())
-            for w in ("clamp", "repeat", "mirror")}  # the float64 twin: no lookup needed yet
-    found = [w for w, e in errs.items() if e <= tol]
+    # the filter: nearest lookups are voxel values; a point's voxel can flip at a cell face under float32
+    # rounding of the transform, so the probes keep clear of the faces (1e-3 voxel). Every pair of filter
+    # and wrap mode is tried on the points beyond the box and inside it together (data that is zero at
+    # the border cannot tell them apart beyond it).
+    res = np.array(grid.resolution, dtype=np.float64)
+    points = np.vstack([outside, inside])
+    points = points[np.all(np.abs((points * res) - np.round(points * res)) > 1e-3, axis=1)]
+    theirs = mitsuba(points)
+    errs = {(f, w): float(np.abs(lookup_ref(grid.data, points, w, f) * grid.scale - theirs).max(initial=0.0))
+            for f in ("trilinear", "nearest") for w in ("clamp", "repeat", "mirror")}  # the float64 twins
+    found = [fw for fw, e in errs.items() if e <= tol]
     if not found:
         raise SceneError(
-            "the gridvolume's lookups beyond its box match none of the wrap modes clamp, repeat, mirror "
-            f"(max differences {', '.join(f'{w} {e:.3g}' for w, e in errs.items())}); please report this scene"
+            "the grid as reconstructed disagrees with Mitsuba's own gridvolume: its lookups match none of "
+            "the filters trilinear, nearest with the wrap modes clamp, repeat, mirror (max differences "
+            f"{', '.join(f'{f}/{w} {e:.3g}' for (f, w), e in errs.items())}); please report this scene"
         )
-    grid.wrap = found[0]  # constant data matches all three: clamp, the default
-    err = float(np.abs(trilinear_ref(grid.data, inside, grid.wrap) * grid.scale - mitsuba(inside)).max())
-    if err > tol:
-        raise SceneError(
-            "the grid as reconstructed disagrees with Mitsuba's own gridvolume "
-            f"(max difference {err:.3g}, allowed {tol:.3g}); please report this scene"
-        )
+    grid.filter, grid.wrap = found[0]  # constant data matches all: trilinear and clamp, the defaults
 
 
 def _wrap_ref(i: np.ndarray, n: int, wrap: str) -> np.ndarray:
@@ -293,6 +298,23 @@ def _wrap_ref(i: np.ndarray, n: int, wrap: str) -> np.ndarray:
         q = np.mod(i, 2 * n)
         return np.where(q < n, q, 2 * n - 1 - q)
     return np.clip(i, 0, n - 1)
+
+
+def nearest_ref(data: np.ndarray, u: np.ndarray, wrap: str = "clamp") -> np.ndarray:
+    """float64 twin of the gridvolume's nearest lookup (``filter_type="nearest"``): the voxel
+    floor(N u) along each axis, wrapped (clamp: clipped) as Dr.Jit's ``tex_wrap``."""
+    data = np.asarray(data)
+    Z, Y, X = data.shape
+    u = np.asarray(u, dtype=np.float64)
+    out_shape = u.shape[:-1]
+    u = u.reshape(-1, 3)
+    idx = [_wrap_ref(np.floor(u[:, axis] * n).astype(np.int64), n, wrap) for axis, n in enumerate((X, Y, Z))]
+    return data[idx[2], idx[1], idx[0]].astype(np.float64).reshape(out_shape)
+
+
+def lookup_ref(data: np.ndarray, u: np.ndarray, wrap: str = "clamp", filter: str = "trilinear") -> np.ndarray:
+    """float64 twin of the gridvolume lookup with its ``filter_type`` and ``wrap_mode``."""
+    return nearest_ref(data, u, wrap) if filter == "nearest" else trilinear_ref(data, u, wrap)
 
 
 def trilinear_ref(data: np.ndarray, u: np.ndarray, wrap: str = "clamp") -> np.ndarray:

@@ -46,6 +46,7 @@ from rcq.options import DATA_FORMATS
 
 PAD = 3
 WRAPS = ("clamp", "repeat", "mirror")
+FILTERS = ("trilinear", "nearest")
 
 
 def _lerp(a, b, t):
@@ -114,6 +115,33 @@ def wrapped_corners(p, res, strides, wrap: str, offsets):
     return idx, w
 
 
+def nearest_terms(p, res, strides, wrap: str, offsets=(0,)):
+    r"""Per axis, the padded-grid index term of voxel :math:`\lfloor N u \rfloor + o` for each offset o
+    (``{o: UInt32}``), wrapped as ``wrap`` wraps it: Dr.Jit's nearest lookup (``tex_eval`` and
+    ``tex_wrap``, ``include/drjit/texture_impl.h``: no half-voxel shift, the index clipped to [0, N-1]
+    under clamp, a Euclidean modulo under repeat, every other period reflected under mirror)."""
+    idx = []
+    for axis in range(3):
+        n = float(res[axis])
+        x = p[axis] * n
+        x = dr.select(dr.isfinite(x), x, 0.0)  # a missed ray's point at t = inf reads a valid index
+        x0 = dr.floor(x)
+        per = {}
+        for o in offsets:
+            i = x0 + float(o)
+            if wrap == "clamp":
+                m = dr.clip(i, 0.0, n - 1.0)
+            else:
+                period = n if wrap == "repeat" else 2.0 * n
+                q = i - period * dr.floor(i / period)
+                q = dr.select(q < 0.0, q + period, dr.select(q >= period, q - period, q))
+                m = q if wrap == "repeat" else dr.select(q < n, q, 2.0 * n - 1.0 - q)
+                m = dr.clip(m, 0.0, n - 1.0)
+            per[o] = mi.UInt32(m + float(PAD)) * strides[axis]
+        idx.append(per)
+    return idx
+
+
 class ChannelLookup:
     """Trilinear lookup of a padded, interleaved float32 grid of C channels (the pre-classified RGBA).
 
@@ -124,14 +152,18 @@ class ChannelLookup:
     is then not read).
     """
 
-    def __init__(self, array, res, channels: int, wrap: str = "clamp"):
+    def __init__(self, array, res, channels: int, wrap: str = "clamp", filter: str = "trilinear"):
         self.array, self.res, self.channels = array, tuple(res), int(channels)
         self.strides = padded_strides(self.res)
-        self.wrap = wrap
+        self.wrap, self.filter = wrap, filter
 
     def eval(self, p):
         """The C channels at unit-cube points p (a list, as ``Texture3f.eval`` returns)."""
         C = self.channels
+        if self.filter == "nearest":
+            ix, iy, iz = nearest_terms(p, self.res, self.strides, self.wrap)
+            flat = (ix[0] + iy[0] + iz[0]) * C
+            return [dr.gather(mi.Float, self.array, flat + c) for c in range(C)]
         if self.wrap != "clamp":
             (ix, iy, iz), (fx, fy, fz) = wrapped_corners(p, self.res, self.strides, self.wrap, (0, 1))
             out = []
@@ -159,7 +191,8 @@ class ChannelLookup:
 class DataLookup:
     """A (Z, Y, X) grid stored in ``data_format``, looked up at unit-cube points."""
 
-    def __init__(self, data: np.ndarray, data_format: str = "float32", adopt=None, wrap: str = "clamp"):
+    def __init__(self, data: np.ndarray, data_format: str = "float32", adopt=None, wrap: str = "clamp",
+                 filter: str = "trilinear"):
         """``adopt(padded)``, if given, receives the padded float32 host array
         (Z + 6, Y + 6, X + 6) before it is copied to the device, so that the
         caller can drop its own copy of ``data`` and keep a view instead.
@@ -171,7 +204,11 @@ class DataLookup:
         a Euclidean modulo, and for ``mirror`` every other period reflected)."""
         if wrap not in WRAPS:
             raise OptionError(f"wrap mode must be one of {', '.join(WRAPS)} (got {wrap!r})")
+        if filter not in FILTERS:
+            raise OptionError(f"filter type must be one of {', '.join(FILTERS)} (got {filter!r})")
         self.wrap = wrap
+        #: the gridvolume's filter_type: ``nearest`` reads voxel floor(N u) (:func:`nearest_terms`)
+        self.filter = filter
         if data_format not in DATA_FORMATS:
             raise OptionError(f"'data_format' must be one of {', '.join(DATA_FORMATS)} "
                               f"(got {data_format!r})")
@@ -270,6 +307,9 @@ class DataLookup:
 
     def eval(self, p):
         """``[v]`` at unit-cube points p (a list, as ``Texture3f.eval`` returns)."""
+        if self.filter == "nearest":
+            ix, iy, iz = nearest_terms(p, self.res, self.strides, self.wrap)
+            return [self._fetch(ix[0] + iy[0] + iz[0])]
         if self.wrap != "clamp":
             at, (fx, fy, fz) = self._wrapped(p, (0, 1))
             c00 = _lerp(at(0, 0, 0), at(1, 0, 0), fx)
@@ -281,7 +321,23 @@ class DataLookup:
         return [_trilinear(self._fetch, base, w, self.strides)]
 
     def eval_gradient(self, p):
-        """``(v, [dv/du_x, dv/du_y, dv/du_z])``: value and central differences in unit-cube units."""
+        r"""``(v, [dv/du_x, dv/du_y, dv/du_z])``: value and central differences in unit-cube units.
+
+        Under ``nearest`` the same central differences of the (nearest) lookup, one voxel either side:
+        :math:`(v_{i+1} - v_{i-1})\,N/2` of the voxels next to the one read, wrapped alike; constant
+        within a voxel (Mitsuba's gridvolume offers no gradient of its own to follow)."""
+        if self.filter == "nearest":
+            terms = nearest_terms(p, self.res, self.strides, self.wrap, (-1, 0, 1))
+
+            def at(o):
+                return self._fetch(terms[0][o[0]] + terms[1][o[1]] + terms[2][o[2]])
+
+            du = []
+            for axis in range(3):
+                plus, minus = [0, 0, 0], [0, 0, 0]
+                plus[axis], minus[axis] = 1, -1
+                du.append((at(plus) - at(minus)) * (0.5 * self.res[axis]))
+            return at([0, 0, 0]), du
         if self.wrap != "clamp":
             at, w = self._wrapped(p, (-1, 0, 1, 2))
         else:

@@ -260,12 +260,20 @@ def test_works_with_gradients_suspended(rng):
     assert not dr.grad_enabled(params["sigma_t.data"])
 
 
-def test_nearest_filter_refused(rng):
-    med = _medium(rng.uniform(0, 2, (5, 7, 6)), TRANSFORMS["rotate_scale"], filter_type="nearest")
+@pytest.mark.parametrize("name", ["rotate_scale", "two_rotations", "shear", "mirror", "far_rotated"])
+@pytest.mark.parametrize("shape", [(5, 7, 6), (3, 2, 9)], ids=["5x7x6", "3x2x9"])
+def test_nearest_filter_placement(rng, name, shape):
+    # Under nearest the ramp comes back as whole voxel indices; the placement is then read from where
+    # the index steps (bisected cell faces, fitted), starting from the printed to_local. An axis of two
+    # voxels has one inner face: its scale is the printed one (six digits), hence the looser bound there.
+    T = TRANSFORMS[name]
+    med = _medium(rng.uniform(0, 2, shape), T, filter_type="nearest")
     params = mi.traverse(med)
-    with pytest.raises(SceneError, match="filter_type='nearest'.*trilinear"):
-        grid_to_local(params)
-    assert not dr.grad_enabled(params["sigma_t.data"])  # restored on the way out too
+    L = grid_to_local(params)
+    L_true = _mitsuba_to_local(T)
+    err, tol = _unit_error(L, L_true)
+    assert err < (4.0 if 2 in shape else 1.0) * tol, (err, tol)  # measured: at most 0.21 and 1.02 of tol
+    assert not dr.grad_enabled(params["sigma_t.data"])  # restored on the way out
 
 
 def test_not_a_gridvolume():
