@@ -7,6 +7,16 @@ options that affect it (:meth:`rcq.options.RaycastOptions.key`, from the
 declaration) and its other inputs (lights, view); a new grid empties them
 all. A camera ray becomes radiance: the composited emission plus the
 environment seen through the volume.
+
+Several volumes (several media, or one medium held by several shapes):
+:meth:`VolumeRenderer.grids` reads one grid per medium, each with its own
+caches and its own options (:meth:`~rcq.options.RaycastOptions.for_volume`:
+the TF ``volume_tf`` gives its shape); :meth:`VolumeRenderer.sample` cuts
+each ray into pieces, each in one medium, by volpath's rule
+(:func:`rcq.march.extent.media_pieces`) and composites them in ray order
+onto one state (:func:`rcq.march.march.march_volumes`). One volume keeps
+the one-volume path (box test or :func:`~rcq.march.extent.medium_intervals`)
+and its kernel unchanged.
 """
 
 from __future__ import annotations
