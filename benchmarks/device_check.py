@@ -2,7 +2,8 @@
 
 1. Correctness: a small scene rendered with ``cuda_ad_rgb`` must match
    ``llvm_ad_rgb`` (the tested CPU variant) in every order, to float32
-   rounding of the different backends (5e-5 here).
+   rounding of the different backends (5e-5 here); also two volumes in one
+   scene, and nearest filtering with repeat wrap and skipping.
 2. Speed: the issue's GPU benchmark, 1024x1024 of a 512^3 grid (the sphere
    density), post-classified, f = 2, unshaded and shaded; frames per second
    after a warm-up frame, median of 10.
@@ -50,6 +51,38 @@ def _render(variant: str, data, res: int, spp: int = 1, **integ):
     return scene, frame, first, np.array(img, dtype=np.float64)
 
 
+def _feature_scenes(data):
+    """Scenes of the medium's features (issue 14), as builders run after the variant is set: two
+    volumes side by side (each half of the grid its own cube), and nearest filtering with repeat
+    wrap on a grid shrunk inside its cube (skipping on)."""
+    import mitsuba as mi
+    import numpy as np
+    from volumes import _two_volumes
+
+    options = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF}
+
+    def nearest_repeat():
+        d = volume_scene(np.minimum(data + 0.2, 1.0), res=32, integrator=dict(options))  # a border to wrap
+        d["cube"]["interior"]["sigma_t"].update(
+            filter_type="nearest", wrap_mode="repeat",
+            to_world=mi.ScalarTransform4f().rotate([0, 0, 1], 20).translate([-0.6, -0.6, -0.6]).scale(1.2))
+        return d
+
+    return {"two volumes": lambda: _two_volumes(data, 32, dict(options)), "nearest, repeat": nearest_repeat}
+
+
+def _render_built(variant: str, build):
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    d = build()
+    d["sensor"]["sampler"] = {"type": "stratified", "sample_count": 1, "jitter": False}
+    return np.array(mi.render(mi.load_dict(d), spp=1), dtype=np.float64)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--variant", default="cuda_ad_rgb")
@@ -86,6 +119,14 @@ def main(argv=None) -> int:
         ok &= bool(passed)
         out["checks"].append({"options": integ, "max_abs_vs_llvm": err, "passed": bool(passed)})
         print(f"{args.variant} against llvm_ad_rgb, {integ}: max |difference| {err:.2e} "
+              f"{'ok' if passed else 'FAILED'}", flush=True)
+
+    for name, build in _feature_scenes(small).items():
+        err = float(abs(_render_built(args.variant, build) - _render_built("llvm_ad_rgb", build)).max())
+        passed = err < 5e-5
+        ok &= passed
+        out["checks"].append({"scene": name, "max_abs_vs_llvm": err, "passed": passed})
+        print(f"{args.variant} against llvm_ad_rgb, {name}: max |difference| {err:.2e} "
               f"{'ok' if passed else 'FAILED'}", flush=True)
 
     n, res = (64, 128) if args.quick else (512, 1024)
