@@ -242,12 +242,18 @@ class VolumeRenderer:
         grids = self.grids(scene)
         lights, view = self._lights_and_view(scene)
         if len(grids) == 1:
-            return [make_plan(grids[0], self.options, lights, view, scatter=self.scattering(scene),
-                              caches=self.caches)]
+            return [make_plan(grids[0], self.options.for_volume(grids[0].shape_id), lights, view,
+                              scatter=self.scattering(scene), caches=self.caches)]
+        scattering = [g.shape_id for g in grids if self.scattering(scene, g) is not None]
+        if scattering:
+            raise SceneError(
+                f"single scattering with several volumes: the shadow march of {', '.join(map(repr, scattering))} "
+                "would not see the other volumes (volpath's shadow rays do); give those media albedo 0, or "
+                "render one volume per scene")
         plans = [make_plan(g, self.options.for_volume(g.shape_id), lights, view,
                            scatter=self.scattering(scene, g), caches=c)
                  for g, c in zip(grids, self._volume_caches, strict=True)]
-        if len({p.compositor.with_color for p in plans}) > 1:  # one scatters, another does not
+        if len({p.compositor.with_color for p in plans}) > 1:  # one makes colour, another none
             plans = [make_plan(g, self.options.for_volume(g.shape_id), lights, view,
                                scatter=self.scattering(scene, g), caches=c, with_color=True)
                      for g, c in zip(grids, self._volume_caches, strict=True)]

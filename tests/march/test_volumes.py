@@ -181,3 +181,25 @@ def test_nested_media_follow_volpaths_rule(inner_exterior):
     other = _scene(integ, volumes(not inner_exterior))
     wrong = render_batches(other, other.integrator(), batches=4, spp=32, seed0=0)
     assert not agreement(wrong, vp, alpha=0.001, floor=FLOOR)[0].passed
+
+
+def test_single_scattering_with_several_volumes_is_refused():
+    from rcq.errors import SceneError
+
+    volumes = {k: _volume(**v) for k, v in TWO.items()}
+    volumes["right"]["interior"]["albedo"] = 0.6
+    volumes["sun"] = {"type": "directional", "direction": [0, 0, -1], "irradiance": {"type": "rgb", "value": 1.0}}
+    scene = _scene({"type": "raycast"}, volumes)
+    with pytest.raises(SceneError, match="single scattering with several volumes.*'right'"):
+        scene.integrator().renderer.plans(scene)
+
+
+def test_volume_tf_applies_to_a_single_volume_too():
+    # one volume, its TF given by volume_tf instead of the integrator's: the image of that TF given directly
+    window = {"tf": "window", "tf_lo": 0.5, "tf_hi": 0.9, "tf_color": "1 0.5 0.2", "tf_alpha": 0.5}
+    base = {"type": "raycast", "tf": "window", "tf_lo": 0.1, "tf_hi": 0.3}
+    by_volume = _scene({**base, "volume_tf": json.dumps({"left": window})}, {"left": _volume(**TWO["left"])})
+    direct = _scene({"type": "raycast", **window}, {"left": _volume(**TWO["left"])})
+    other = _scene(base, {"left": _volume(**TWO["left"])})
+    imgs = [np.array(mi.render(s, spp=1, seed=0)) for s in (by_volume, direct, other)]
+    assert np.array_equal(imgs[0], imgs[1]) and not np.array_equal(imgs[0], imgs[2])
