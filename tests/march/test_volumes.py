@@ -203,3 +203,62 @@ def test_volume_tf_applies_to_a_single_volume_too():
     other = _scene(base, {"left": _volume(**TWO["left"])})
     imgs = [np.array(mi.render(s, spp=1, seed=0)) for s in (by_volume, direct, other)]
     assert np.array_equal(imgs[0], imgs[1]) and not np.array_equal(imgs[0], imgs[2])
+
+
+def test_camera_inside_one_of_two_volumes_agrees_with_volpath():
+    # The sensor names the left volume's medium: rays start inside it (then cross the gap and the right
+    # one, or leave), as volpath starts them; starting outside instead is told apart.
+    def volumes():
+        v = {k: _volume(**TWO[k]) for k in TWO}
+        v["left_med"] = v["left"].pop("interior")
+        v["left_med"]["scale"] = 4.0
+        v["left"]["interior"] = {"type": "ref", "id": "left_med"}
+        return v
+
+    def scene(integrator, inside=True):
+        origin, target = [-0.7, -0.1, 0.05], [1.0, 0.2, 0.0]
+        sensor = {"type": "perspective", "fov": 60,
+                  "to_world": T().look_at(origin=origin, target=target, up=[0, 0, 1]),
+                  "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}},
+                  "sampler": {"type": "independent", "sample_count": 1}}
+        if inside:
+            sensor["medium"] = {"type": "ref", "id": "left_med"}
+        return mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor,
+                             "env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}, **volumes()})
+
+    vp_scene = scene({"type": "volpath", "max_depth": 1})
+    vp = render_batches(vp_scene, vp_scene.integrator(), batches=BATCHES, spp=SPP, seed0=100)
+    integ = {"type": "raycast", "samples_per_voxel": 8.0, "termination": 0.0}
+    rc_scene = scene(integ)
+    rc = render_batches(rc_scene, rc_scene.integrator(), batches=4, spp=32, seed0=0)
+    verdict, _ = agreement(rc, vp, alpha=0.001, floor=FLOOR)
+    assert verdict.passed, str(verdict)
+    outside = scene(integ, inside=False)
+    wrong = render_batches(outside, outside.integrator(), batches=4, spp=32, seed0=0)
+    assert not agreement(wrong, vp, alpha=0.001, floor=FLOOR)[0].passed
+
+
+@pytest.mark.parametrize("options", [{}, {"compositing": "back_to_front"}, {"order": "pre"},
+                                     {"order": "preintegrated"}, {"accumulation_bits": 12}])
+def test_skipping_changes_no_bit_with_two_volumes(options):
+    # Each volume its own block flags (its own caches); zero slabs in both grids.
+    import drjit as dr
+
+    from rcq.io.scene import render
+
+    volumes = {k: _volume(**{**v, "n": 24}) for k, v in TWO.items()}
+    for v in volumes.values():
+        data = np.array(v["interior"]["sigma_t"]["data"])
+        data[:, :, :12] = 0.0
+        v["interior"]["sigma_t"]["data"] = mi.TensorXf(data)
+    integ = {"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 0.1 0 0 0 0; 1 1 0.6 0.3 0.6",
+             "termination": 0.0, **options}
+    scene = _scene(integ, volumes)
+    renderer = scene.integrator().renderer
+    out = []
+    for skip in (False, True):
+        renderer.set_options(empty_space_skipping=skip)
+        renderer.count_samples = True
+        out.append((render(scene, seed=2), float(dr.sum(renderer.last_steps)[0])))
+    assert all(p.skipper is not None for p in renderer.plans(scene))
+    assert np.array_equal(out[0][0], out[1][0]) and out[1][1] < 0.9 * out[0][1]
