@@ -240,6 +240,7 @@ class VolumeRenderer:
     def plans(self, scene) -> list[MarchPlan]:
         """One plan per volume (its own TF from ``volume_tf``, its own caches), sharing one compositor."""
         grids = self.grids(scene)
+        self._check_volume_tf(grids)  # again: set_options may have changed volume_tf since the grids were read
         lights, view = self._lights_and_view(scene)
         if len(grids) == 1:
             return [make_plan(grids[0], self.options.for_volume(grids[0].shape_id), lights, view,

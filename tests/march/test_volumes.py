@@ -262,3 +262,13 @@ def test_skipping_changes_no_bit_with_two_volumes(options):
         out.append((render(scene, seed=2), float(dr.sum(renderer.last_steps)[0])))
     assert all(p.skipper is not None for p in renderer.plans(scene))
     assert np.array_equal(out[0][0], out[1][0]) and out[1][1] < 0.9 * out[0][1]
+
+
+def test_volume_tf_set_later_is_checked_too():
+    scene = _scene({"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 0.8},
+                   {k: _volume(**v) for k, v in TWO.items()})
+    renderer = scene.integrator().renderer
+    renderer.plans(scene)
+    renderer.set_options(volume_tf=json.dumps({"nowhere": "a.json"}))
+    with pytest.raises(OptionError, match="'volume_tf' names 'nowhere'"):
+        renderer.plans(scene)
