@@ -208,7 +208,7 @@ def test_two_media_are_refused_by_the_one_grid_reader_naming_both_shapes():
     from rcq.errors import SceneError
     from rcq.volume.grid import find_grid
 
-    med = {"type": "homogeneous", "sigma_t": 0.5}
+    med = {"type": "homogeneous", "sigma_t": 0.5, "albedo": 0.0}
     scene = mi.load_dict({"type": "scene",
                           "left": {"type": "sphere", "center": [-2, 0, 0], "bsdf": {"type": "null"}, "interior": med},
                           "right": {"type": "sphere", "center": [2, 0, 0], "bsdf": {"type": "null"},
