@@ -66,7 +66,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 mi.set_property(old, new)
                 new = old
             self._traversed[name] = new
-            callback.put(name, new, mi.ParamFlags.NonDifferentiable)
+            flags = mi.ParamFlags.Differentiable if name in DIFFERENTIABLE else mi.ParamFlags.NonDifferentiable
+            callback.put(name, new, flags)
+        self.renderer.gradient_arrays = {k: v for k, v in self._traversed.items() if k in DIFFERENTIABLE}
 
     def parameters_changed(self, keys=None) -> None:
         traversed = getattr(self, "_traversed", {})
@@ -81,6 +83,62 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                     mi.set_property(traversed[k], _to_mitsuba(current[k]))
                 raise
 
+    # -- gradients --------------------------------------------------------------
+    def _rays(self, scene, sensor, seed, spp):
+        """The film prepared, a seeded sampler and the camera rays, as Mitsuba's AD integrators make them."""
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        base = mi.ad.integrators.common.ADIntegrator
+        sampler, spp = base.prepare(self, sensor, seed, spp, self.aov_names())
+        ray, weight, pos = base.sample_rays(self, scene, sensor, sampler)
+        return sensor.film(), sampler, spp, ray, weight, pos
+
+    def _splat(self, film, spp, pos, ray, L, weight, aovs):
+        block = film.create_block()
+        block.set_coalesce(block.coalesce() and spp >= 4)
+        mi.ad.integrators.common.ADIntegrator._splat_to_block(
+            block, film, pos, value=L * weight, weight=1.0, alpha=1.0, aovs=[a * weight for a in aovs],
+            wavelengths=ray.wavelengths)
+        film.put_block(block)
+        return film.develop()
+
+    def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
+        """Forward mode: the image's derivative along the gradients set on the parameters
+        (``dr.set_grad``), by forward-mode AD through the recorded march."""
+        with dr.suspend_grad():
+            film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
+            with dr.resume_grad():
+                plan = self.renderer.gradient_plan(scene)
+                L, aovs = self.renderer.sample(scene, ray, mi.Bool(True), sampler, plan=plan)
+                image = self._splat(film, spp, pos, ray, L, weight, aovs)
+                dr.forward_to(image)
+            return dr.grad(image)
+
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+        """Reverse mode: ``grad_in`` (the image's adjoint) into the parameters' gradients, by the
+        adjoint replay of :mod:`rcq.march.adjoint` (memory independent of the steps)."""
+        with dr.suspend_grad():
+            film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
+            # The adjoint radiance of each ray: the splatting and weight division differentiated.
+            with dr.resume_grad():
+                L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
+                dr.enable_grad(L)
+                aovs = [dr.ones(mi.Float, dr.width(ray)) for _ in self.aov_names()]
+                for a in aovs:
+                    dr.enable_grad(a)
+                image = self._splat(film, spp, pos, ray, L, weight, aovs)
+                dr.set_grad(image, grad_in)
+                dr.enqueue(dr.ADMode.Backward, image)
+                dr.traverse(dr.ADMode.Backward)
+                dL, daovs = dr.grad(L), [dr.grad(a) for a in aovs]
+            film.clear()
+            del image, L, aovs
+            self.renderer.backward(scene, ray, sampler, dL, daovs[0] if daovs else None,
+                                   drop_rest=self._drop_rest)
+
+    #: tests only: a replay without the colour still to come (to show that the tests detect it)
+    _drop_rest = False
+
     def sample(self, scene, sampler, ray, medium=None, active=True):
         L, aovs = self.renderer.sample(scene, ray, active, sampler)
         return L, mi.Bool(active), aovs
@@ -90,6 +148,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
 
     def to_string(self):
         return f"RaycastIntegrator[{self.renderer.options}]"
+
+
+#: traversed values that gradients reach (mi.ParamFlags.Differentiable)
+DIFFERENTIABLE = frozenset({"tf_points_color", "tf_points_alpha", "ambient", "diffuse", "specular", "shininess"})
 
 
 def _to_mitsuba(value):

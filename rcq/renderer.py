@@ -11,6 +11,7 @@ environment seen through the volume.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 
@@ -18,6 +19,7 @@ import drjit as dr
 import mitsuba as mi
 
 from rcq.errors import OptionError, SceneError
+from rcq.march.adjoint import Replay
 from rcq.march.extent import medium_intervals, shape_is_grid_box
 from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march
@@ -27,6 +29,7 @@ from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier
 from rcq.volume.grid import Grid, find_grid, volume_shapes
+from rcq.volume.lookup import DataLookup
 from rcq.volume.preintegrate import make_table
 
 
@@ -96,6 +99,74 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     return MarchPlan(grid, opts, comp, classify=classify, table=table, source=source, skipper=skipper)
 
 
+#: the integrator's traversed values that gradients reach, and what they replace
+TF_ARRAYS = ("tf_points_color", "tf_points_alpha")
+PHONG_ARRAYS = ("ambient", "diffuse", "specular", "shininess")
+
+
+def _check_differentiable(opts, inputs: dict) -> None:
+    """OptionError, naming the option to change, for settings whose output has no useful derivative."""
+    if not inputs:
+        return
+    asked = ", ".join(sorted(inputs))
+    if opts.accumulation_bits:
+        raise OptionError(f"a gradient is asked of {asked}, but fixed-point compositing rounds every step (its "
+                          f"derivative is 0 almost everywhere): set accumulation_bits=0")
+    if opts.compositing != "front_to_back":
+        raise OptionError(f"a gradient is asked of {asked}: the adjoint replays the march front to back; set "
+                          f"compositing='front_to_back' (the same image in float)")
+    if opts.data_format != "float32" and "sigma_t.data" in inputs:
+        raise OptionError(f"a gradient of 'sigma_t.data' needs data_format='float32' (got "
+                          f"{opts.data_format!r}: rounded storage has derivative 0)")
+    if opts.storage_bits and opts.order == "pre":
+        raise OptionError(f"a gradient is asked of {asked}, but the pre-classified grid is rounded to "
+                          f"storage_bits={opts.storage_bits}: set storage_bits=0")
+    tf_asked = [k for k in TF_ARRAYS if k in inputs]
+    if tf_asked and opts.order == "preintegrated":
+        raise OptionError(f"gradients of {', '.join(tf_asked)} through the pre-integration table are not "
+                          f"supported: use order='post' or 'pre'")
+    phong_asked = [k for k in PHONG_ARRAYS if k in inputs]
+    if phong_asked and opts.shading != "phong":
+        raise OptionError(f"a gradient of {', '.join(phong_asked)} needs shading='phong'")
+
+
+class _AttachedOptions:
+    """The options with the TF's colours and opacities and the Phong coefficients read from attached arrays."""
+
+    def __init__(self, opts, inputs: dict):
+        self._opts = opts
+        self.tf = opts.tf
+        if opts.tf is not None and any(k in inputs for k in TF_ARRAYS):
+            pts = opts.tf.points
+            color = inputs.get("tf_points_color", mi.Color3f(*pts[:, 1:4].T.astype("float32")))
+            alpha = inputs.get("tf_points_alpha", mi.Float(pts[:, 4].astype("float32")))
+            self.tf = _ArrayTF(opts.tf, color, alpha)
+        self.phong = opts.phong
+        if any(k in inputs for k in PHONG_ARRAYS):
+            ph = opts.phong
+            self.phong = dataclasses.replace(ph, **{k: mi.Float(inputs[k]) if k in inputs else getattr(ph, k)
+                                                    for k in PHONG_ARRAYS})
+
+    def __getattr__(self, name):
+        return getattr(self._opts, name)
+
+
+class _ArrayTF:
+    """A linear TF evaluated from attached colour and opacity arrays (:meth:`LinearTF.eval_arrays`)."""
+
+    kind = "linear"
+    needs_gradient = False
+
+    def __init__(self, tf, color, alpha):
+        self.points, self._tf, self._color, self._alpha = tf.points, tf, color, alpha
+
+    def eval(self, v):
+        return self._tf.eval_arrays(v, self._color, self._alpha)
+
+    def __getattr__(self, name):
+        return getattr(self._tf, name)
+
+
 class VolumeRenderer:
     """Ray-casts one scene volume with a set of options."""
 
@@ -109,6 +180,8 @@ class VolumeRenderer:
         #: ``last_steps`` (evaluated with the image, in the same kernel).
         self.count_samples = False
         self.last_steps = None
+        #: the integrator's traversed values that may carry gradients (name -> Dr.Jit value)
+        self.gradient_arrays: dict = {}
 
     def set_options(self, **changes) -> None:
         """Change options by their XML names (validated as XML is)."""
@@ -118,12 +191,6 @@ class VolumeRenderer:
         """The scene's grid, rebuilt when the scene or its data changed."""
         media = [mi.traverse(shape.interior_medium()) for shape in volume_shapes(scene)]
         tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value") if k in p]
-        with dr.resume_grad():  # mi.render suspends gradients while integrators run
-            if any(dr.grad_enabled(t) for t in tensors):
-                raise OptionError(
-                    "raycast does not differentiate yet: the grid's 'sigma_t.data' has gradients enabled, and "
-                    "no gradient would reach it. Render without them, or use Mitsuba's 'prbvolpath' for "
-                    "gradients through a heterogeneous medium")
         # a new data array has a new JIT index; a homogeneous sigma_t (one value) is keyed by its value
         key = (id(scene), tuple(float(t[0]) if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
                                 else t.array.index for t in tensors))
@@ -198,8 +265,62 @@ class VolumeRenderer:
         lights, view = self._lights_and_view(scene)
         return make_plan(grid, self.options, lights, view, scatter=self.scattering(scene), caches=self.caches)
 
-    def sample(self, scene, ray, active=True, sampler=None):
-        plan = self.plan(scene)
+    # -- gradients (rcq.march.adjoint) ------------------------------------------
+    def gradient_inputs(self, scene) -> dict:
+        """What a gradient is asked of: name -> the scene's attached Dr.Jit value.
+
+        ``sigma_t.data`` and ``scale`` of the medium (as ``mi.traverse``
+        gives them), and the integrator's differentiable traversed values
+        (:attr:`gradient_arrays`, set by the plugin). Empty: no gradient."""
+        grid = self.grid(scene)
+        params = mi.traverse(grid.medium)
+        out = {}
+        with dr.resume_grad():  # mi.render suspends gradients while integrators run
+            for key in ("sigma_t.data", "sigma_t.value.value", "scale"):
+                if key in params and dr.grad_enabled(params[key]):
+                    out[key] = params[key]
+            for key, value in self.gradient_arrays.items():
+                if dr.grad_enabled(value):
+                    out[key] = value
+        return out
+
+    def gradient_plan(self, scene, inputs: dict | None = None) -> MarchPlan:
+        """The march's pieces with the parameters in ``inputs`` (default: :meth:`gradient_inputs`)
+        attached: the lookup gathers from the scene's own tensor, the medium's
+        scale, the TF's colours and opacities and the Phong coefficients are
+        the scene's Dr.Jit values. Built afresh (no caches), without empty-space
+        skipping (a block empty now has a gradient all the same). Raises
+        OptionError, naming the option to change, where a gradient cannot be had."""
+        inputs = self.gradient_inputs(scene) if inputs is None else inputs
+        opts = self.options
+        _check_differentiable(opts, inputs)
+        grid = self.grid(scene)
+        if "sigma_t.value.value" in inputs:
+            raise OptionError("gradients of a homogeneous medium's sigma_t are not supported: use a "
+                              "'gridvolume' sigma_t (one voxel is enough)")
+        with dr.resume_grad():
+            lookup = grid.lookup
+            if "sigma_t.data" in inputs:
+                lookup = DataLookup.attached(inputs["sigma_t.data"].array, grid.resolution, grid.wrap)
+            scale_ad = None
+            if "scale" in inputs:
+                scale_ad = mi.Float(inputs["scale"])
+            agrid = dataclasses.replace(grid, lookup=lookup, scale_ad=scale_ad)
+            aopts = _AttachedOptions(opts, inputs)
+            lights, view = self._lights_and_view(scene)
+            plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=None)
+        plan.skipper = None
+        if plan.source is not None:
+            raise OptionError("gradients with single scattering are not supported yet: set the medium's albedo "
+                              "to 0 (absorption only), or remove the scene's delta lights")
+        return plan
+
+    def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None):
+        """``(C, T, L_env, steps)`` of camera rays: the march and the environment seen through it.
+
+        ``plan``: the march's pieces (default :meth:`plan`; :meth:`gradient_plan`
+        for gradients); ``replay``, ``keep``: see :func:`rcq.march.march.march`."""
+        plan = self.plan(scene) if plan is None else plan
         env = scene.environment()
         L_env = None
         if env is not None:
@@ -219,7 +340,44 @@ class VolumeRenderer:
             inside0 = sensor_medium is not None and sensor_medium.ptr == g.medium.ptr
             intervals = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
         C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
-                            intervals=intervals)
+                            intervals=intervals, replay=replay, keep=keep)
+        return C, T, L_env, steps
+
+    def backward(self, scene, ray, sampler, dL, d_opacity=None, plan=None, drop_rest: bool = False) -> None:
+        r"""Reverse mode for camera rays: accumulate into the parameters' gradients the derivative of
+        :math:`\sum \delta L \cdot L + \delta A\,A` (radiance L, opacity AOV A = 1 - T).
+
+        A primal march gives each ray's final compensated state; the replay
+        (:mod:`rcq.march.adjoint`) walks the same segments with the same
+        ``sampler`` state (a clone serves the primal) and back-propagates.
+        ``drop_rest``: tests only (a deliberately wrong adjoint)."""
+        plan = self.gradient_plan(scene) if plan is None else plan
+        keep = {}
+        with dr.suspend_grad():
+            C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone(),
+                                        plan=plan, keep=keep)
+            acc = keep["acc"]
+            # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T)
+            with dr.resume_grad():
+                C_probe = dr.zeros(mi.Color3f, dr.width(ray.d))
+                T_probe = dr.zeros(mi.Float, dr.width(ray.d))
+                dr.enable_grad(C_probe, T_probe)
+                L_probe = _to_spectrum(C_probe)
+                if L_env is not None:
+                    L_probe = L_probe + T_probe * L_env
+                dr.backward_from(L_probe * mi.Spectrum(dL))
+                dC, dT = dr.grad(C_probe), dr.grad(T_probe)
+            if d_opacity is not None:
+                dT = dT - d_opacity
+            dr.eval(acc, T, dC, dT)
+            replay = Replay(None if C is None else dC, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
+                            T, drop_rest=drop_rest)
+            self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
+            dr.eval()
+
+    def sample(self, scene, ray, active=True, sampler=None, plan=None):
+        C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan)
+        back_to_front = self.options.compositing == "back_to_front"
         if self.count_samples:
             self.last_steps = steps
             dr.schedule(steps)

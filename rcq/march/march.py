@@ -91,7 +91,8 @@ def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool
     return sample_alpha
 
 
-def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, intervals=None):
+def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, intervals=None, replay=None,
+          keep=None):
     """Composite along rays ``o + t d``; returns ``(C or None, T or None, steps)``.
 
     Front to back, ``C`` is the composited emission (None in physical mode
@@ -107,6 +108,12 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     to ``jitter * dt``, shifting every later sample by the same amount: the
     fixed sample pattern that draws wood-grain rings becomes noise that
     several samples per pixel average out. None: the first segment is whole.
+
+    ``replay`` (:class:`rcq.march.adjoint.Replay`): walk the rays a second
+    time after a primal march with the same inputs, back-propagating each
+    segment's share of the adjoint radiance (reverse mode; see
+    :mod:`rcq.march.adjoint`). ``keep`` (a dict): receives the final
+    compositing state as ``keep["acc"]`` (what a replay needs of the primal).
     """
     a, b, hit, t_near, t_far = local_ray(plan.grid.to_local, o, d)
     active = mi.Bool(active)
@@ -117,15 +124,22 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     acc = comp.init(dr.width(a[0]), background)
     taken = mi.Float(0.0)
     for t0, t1 in (reversed(intervals) if comp.reverse else intervals):
-        acc, steps = _march_interval(plan, acc, a, b, o, d, t0, t1, active & (t1 > t0), jitter)
+        acc, steps = _march_interval(plan, acc, a, b, o, d, t0, t1, active & (t1 > t0), jitter, replay)
         taken += steps
+    if keep is not None:
+        keep["acc"] = acc
     C, T = comp.finish(acc)
     return C, T, taken
 
 
 @dr.syntax
-def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
-    """One interval [t0, t1] of the rays (unit-cube frame ``a + t b``, world ``o + t d``), composited onto ``acc``."""
+def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, replay=None):
+    """One interval [t0, t1] of the rays (unit-cube frame ``a + t b``, world ``o + t d``), composited onto ``acc``.
+
+    With ``replay``, the segment's optical depth and colour are computed with
+    gradients resumed and composited by the replay's step, which
+    back-propagates them (:mod:`rcq.march.adjoint`): the same body, a second
+    pass."""
     grid, opts = plan.grid, plan.opts
     h = grid.voxel_length
     dt = dr.opaque(mi.Float, h / opts.samples_per_voxel)
@@ -133,7 +147,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
     inv_h = dr.opaque(mi.Float, 1.0 / h)
     # Without opacity correction every sample weighs as a whole voxel length.
     corrected = opts.opacity_correction
-    sigma_scale = dr.opaque(mi.Float, grid.scale)
+    sigma_scale = dr.opaque(mi.Float, grid.scale) if grid.scale_ad is None else grid.scale_ad
     offset = mi.Float(0.0) if jitter is None else (1.0 - mi.Float(jitter)) * dt
     n = dr.select(active, segments.count(t0, t1, dt, offset), 0.0)
 
@@ -149,6 +163,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
         active &= comp.alive(acc)
     # Fixed point codes each segment's opacity: the exponent r of its
     # correction, on whole segments and on the others (see the docstring).
+    replay_step = None if replay is None else replay.stepper(comp)
     sample_alpha = _segment_alpha(opts, dt, h, offset, n, jitter is not None, table_lookup is not None,
                                   classify is not None and corrected) if comp.uses_alpha else None
 
@@ -180,26 +195,14 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
         s, e = segments.bounds(j, t0, t1, dt, n, offset)
         length = e - s
         t_mid = 0.5 * (s + e)
-        alpha = None  # physical mode has only tau
-        if table_lookup is not None:
-            v_new = lookup.eval(a + b * (s if reverse else e))[0]
-            v_front = v_new if reverse else v_carried
-            v_back = v_carried if reverse else v_new
-            v_carried = v_new
-            color, alpha = table_lookup(v_front, v_back)
-            # A segment shorter than the step (first with jitter, last) takes
-            # the entry of its end values with its optical depth scaled by
-            # its length: exact for a constant value.
-            tau = neg_log1m(alpha) * (length / dt)
-        elif classify is not None:
-            color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
-            tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
+        with dr.resume_grad(when=replay_step is not None):
+            tau, color, alpha, v_carried = _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e,
+                                                    length, t_mid, v_carried, reverse, sigma_scale, inv_h, dt,
+                                                    corrected, h, replay_step is not None)
+        if replay_step is not None:
+            acc = replay_step(acc, tau, color)
         else:
-            tau = dr.maximum(lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (length if corrected else h)
-            color = None
-            if source is not None:
-                color = source(dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
-        acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length) if comp.uses_alpha else None)
+            acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length) if comp.uses_alpha else None)
         taken += 1.0
         i += 1.0
         if gap_from is not None:
@@ -208,3 +211,35 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
         if stop:
             active &= comp.alive(acc)
     return acc, taken
+
+
+def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length, t_mid, v_carried, reverse,
+             sigma_scale, inv_h, dt, corrected, h, replaying):
+    """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
+
+    Replaying, the pre-integrated front value is the carried one (the primal's
+    bits) with the gradient of its own lookup added: the state stays detached.
+    """
+    alpha = None
+    if table_lookup is not None:
+        v_new = lookup.eval(a + b * (s if reverse else e))[0]
+        if replaying:  # front to back only: the carried value is the front one
+            v_here = lookup.eval(a + b * s)[0]
+            v_carried = v_carried + (v_here - dr.detach(v_here))
+        v_front = v_new if reverse else v_carried
+        v_back = v_carried if reverse else v_new
+        v_carried = dr.detach(v_new) if replaying else v_new
+        color, alpha = table_lookup(v_front, v_back)
+        # A segment shorter than the step (first with jitter, last) takes
+        # the entry of its end values with its optical depth scaled by
+        # its length: exact for a constant value.
+        tau = neg_log1m(alpha) * (length / dt)
+    elif classify is not None:
+        color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
+        tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
+    else:
+        tau = dr.maximum(lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (length if corrected else h)
+        color = None
+        if source is not None:
+            color = source(dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
+    return tau, color, alpha, v_carried

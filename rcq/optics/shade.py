@@ -65,8 +65,17 @@ class Light:
         return delta / np.sqrt(r2), E / r2
 
 
+def _specular_on(phong) -> bool:
+    """Whether the specular term is traced: a Python coefficient > 0, or any Dr.Jit one (a differentiated
+    coefficient keeps its term, whose derivative exists at 0 too)."""
+    return phong.specular > 0 if isinstance(phong.specular, (int, float)) else True
+
+
 def blinn_phong(c, g, V, x, lights, phong: Phong):
-    """Dr.Jit: shaded colour of ``c`` with gradient g, view direction V, at x."""
+    """Dr.Jit: shaded colour of ``c`` with gradient g, view direction V, at x.
+
+    The coefficients are Python floats, or ``mi.Float`` values attached to the
+    AD graph when a gradient is asked of them (``rcq.renderer``)."""
     g2 = dr.squared_norm(g)
     has_n = g2 > 0.0
     n = g * dr.select(has_n, dr.rsqrt(dr.select(has_n, g2, 1.0)), 0.0)
@@ -76,11 +85,11 @@ def blinn_phong(c, g, V, x, lights, phong: Phong):
     for light in lights:
         L, E = light.at(x)
         diffuse += dr.maximum(dr.dot(n, L), 0.0) * E
-        if phong.specular > 0:
+        if _specular_on(phong):
             H = dr.normalize(L + V)
             spec += dr.power(dr.maximum(dr.dot(n, H), 0.0), phong.shininess) * E
     out = c * (phong.ambient + phong.diffuse * diffuse)
-    if phong.specular > 0:
+    if _specular_on(phong):
         out += phong.specular * spec
     return out
 

@@ -143,6 +143,38 @@ class LinearTF:
         out = [dr.clip(o, 0.0, 1.0) for o in out]
         return mi.Color3f(out[0], out[1], out[2]), out[3]
 
+    def eval_arrays(self, v, color, alpha):
+        r"""Dr.Jit, differentiable in the control points' colours and opacities.
+
+        ``color`` (``mi.Color3f``, K entries) and ``alpha`` (``mi.Float``, K)
+        replace the points' columns and stay attached to the AD graph: the
+        sample's segment k (``x_k <= v < x_{k+1}``, counted against the
+        positions, which are not differentiated) is found by comparisons, its
+        end values gathered and interpolated,
+        :math:`c = c_k + (c_{k+1} - c_k)\,t`, :math:`t = (v - x_k)/(x_{k+1} -
+        x_k)` clamped to [0, 1] (the first value below the first point, the last
+        above the last). The gather's adjoint scatter-adds
+        :math:`\partial c/\partial c_k = 1 - t`, :math:`\partial c/\partial
+        c_{k+1} = t`. Equal to :meth:`eval` up to float32 rounding (a
+        different but equivalent formula): a replay uses this form in both
+        of its passes.
+        """
+        pts = self.points
+        K = pts.shape[0]
+        X = mi.Float(pts[:, 0].astype(np.float32))
+        k = mi.UInt32(0)
+        for j in range(1, K):
+            k += dr.select(v >= dr.opaque(mi.Float, float(pts[j, 0])), mi.UInt32(1), mi.UInt32(0))
+        k1 = dr.minimum(k + 1, K - 1)
+        x0, x1 = dr.gather(mi.Float, X, k), dr.gather(mi.Float, X, k1)
+        span = x1 - x0
+        t = dr.select(span > 0.0, dr.clip((v - x0) / dr.select(span > 0.0, span, 1.0), 0.0, 1.0), 0.0)
+        c0, c1 = dr.gather(mi.Color3f, color, k), dr.gather(mi.Color3f, color, k1)
+        a0, a1 = dr.gather(mi.Float, alpha, k), dr.gather(mi.Float, alpha, k1)
+        c = dr.clip(dr.fma(t, c1 - c0, c0), 0.0, 1.0)
+        a = dr.clip(dr.fma(t, a1 - a0, a0), 0.0, 1.0)
+        return c, a
+
     # -- float64 twin -----------------------------------------------------
     def eval_ref(self, v):
         """NumPy float64: ``(rgb (..., 3), alpha (...))`` at values ``v``."""

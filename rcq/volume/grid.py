@@ -30,6 +30,8 @@ class Grid:
     data: np.ndarray = field(repr=False)  # (Z, Y, X) float32
     to_local: np.ndarray = field(repr=False)  # 4x4, world -> unit cube
     scale: float = 1.0  # the medium's sigma_t scale
+    #: the medium's ``scale`` as the scene's ``mi.Float`` with its gradient, when one is asked of it (else None)
+    scale_ad: object = field(default=None, repr=False)
     albedo: float | None = 0.0  # constant albedo, None if not constant
     shape_id: str = ""
     #: what the lookup reads beyond the box: the gridvolume's wrap_mode, read from its lookups

@@ -172,6 +172,29 @@ class DataLookup:
         del padded
         self.strides = padded_strides(self.res)
 
+    @classmethod
+    def attached(cls, array, res, wrap: str = "clamp") -> "DataLookup":
+        """The lookup of the scene's own float32 tensor ``array`` (flat, (Z, Y, X)
+        order, as ``mi.traverse`` gives ``sigma_t.data``), kept in the AD graph.
+
+        The padded array is a ``dr.gather`` of ``array`` through the index map of
+        an edge padding (built on the host from indices, not values), so every
+        value and every lookup is the float32 one of the copying constructor, bit
+        for bit, and a gradient that reaches a padded element goes on to the
+        voxel it copies (the gather's adjoint is a scatter-add). Used only when a
+        gradient is asked of the grid: the fast path copies the data instead.
+        """
+        if wrap not in WRAPS:
+            raise OptionError(f"wrap mode must be one of {', '.join(WRAPS)} (got {wrap!r})")
+        X, Y, Z = (int(n) for n in res)
+        index = np.pad(np.arange(X * Y * Z, dtype=np.uint32).reshape(Z, Y, X), PAD, mode="edge").ravel()
+        self = cls.__new__(cls)
+        self.wrap, self.format, self.res = wrap, "float32", (X, Y, Z)
+        self.lo, self.step = 0.0, 1.0
+        self.array = dr.gather(mi.Float, array, mi.UInt32(index))
+        self.strides = padded_strides(self.res)
+        return self
+
     @property
     def _dtype(self):
         return {"float32": np.float32, "float16": np.float16, "uint8": np.uint8}[self.format]
