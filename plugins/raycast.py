@@ -104,15 +104,18 @@ class RaycastIntegrator(mi.SamplingIntegrator):
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         """Forward mode: the image's derivative along the gradients set on the parameters
-        (``dr.set_grad``), by forward-mode AD through the recorded march."""
+        (``dr.set_grad``), by forward-mode AD through the march (an evaluated loop)."""
         with dr.suspend_grad():
             film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
             with dr.resume_grad():
                 plan = self.renderer.gradient_plan(scene)
+                # Dr.Jit differentiates a recorded loop forward only where its inputs' tangents exist before
+                # it: the evaluated loop (a kernel per step) carries them. Memory grows with the steps here.
+                plan.loop_mode = "evaluated"
                 L, aovs = self.renderer.sample(scene, ray, mi.Bool(True), sampler, plan=plan)
                 image = self._splat(film, spp, pos, ray, L, weight, aovs)
                 dr.forward_to(image)
-            return dr.grad(image)
+        return dr.grad(image)  # outside suspend_grad, which reads gradients as zero
 
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         """Reverse mode: ``grad_in`` (the image's adjoint) into the parameters' gradients, by the

@@ -358,9 +358,10 @@ class VolumeRenderer:
                                         plan=plan, keep=keep)
             acc = keep["acc"]
             # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T)
+            n = max(dr.width(ray.o), dr.width(ray.d), dr.width(dL))  # an orthographic camera's d is one value
             with dr.resume_grad():
-                C_probe = dr.zeros(mi.Color3f, dr.width(ray.d))
-                T_probe = dr.zeros(mi.Float, dr.width(ray.d))
+                C_probe = dr.zeros(mi.Color3f, n)
+                T_probe = dr.zeros(mi.Float, n)
                 dr.enable_grad(C_probe, T_probe)
                 L_probe = _to_spectrum(C_probe)
                 if L_env is not None:

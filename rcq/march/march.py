@@ -60,6 +60,8 @@ class MarchPlan:
     table: object = None
     source: object = None
     skipper: Skipper | None = None
+    #: the loop's Dr.Jit mode: None (symbolic, one kernel) or "evaluated" (forward-mode AD needs it)
+    loop_mode: str | None = None
 
 
 def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool, preintegrated: bool,
@@ -190,7 +192,8 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     i = (n - j_hi) if reverse else mi.Float(j_lo)
     i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
-    while dr.hint(active, label="rcq_march"):
+    loop_mode = plan.loop_mode
+    while dr.hint(active, label="rcq_march", mode=loop_mode):
         j = n - 1.0 - i if reverse else i
         s, e = segments.bounds(j, t0, t1, dt, n, offset)
         length = e - s

@@ -1,0 +1,187 @@
+r"""Gradients of raycast (rcq.march.adjoint) against central differences of the float64 twin.
+
+The loss is :math:`\mathcal{L} = \sum_{rays} \delta L \cdot L`, L = C + T
+L_env, with random adjoints :math:`\delta L` on random rays through a small
+random grid; the reverse-mode gradient (``VolumeRenderer.backward``: the
+primal march and its replay, as ``render_backward`` runs them) is compared
+with central differences of :func:`rcq.march.march_ref.march_ref` (float64,
+shares no kernel code) for every parameter kind and mode.
+
+Tolerance: ``|g - fd| <= TOL * max|fd|`` with TOL = 2e-4. The twin's primal
+agrees with the float32 kernel to about 1e-6 relatively (tests/march); each
+gradient entry is a sum over the segments of products of float32 factors
+(T, a, c, the trilinear weights), each rounded to 6e-8 relatively, plus the
+compensated tail (2 eps relative, rcq.march.adjoint): a few 1e-6 of the
+largest entry. Central differences with step h err by
+:math:`h^2 f'''/6` (1e-10 for h = 1e-5 on these smooth losses) plus the
+float64 rounding of the loss over 2h (1e-16 * |L| / 1e-5 = 1e-11 * |L|); the
+loss is piecewise smooth (trilinear cells, TF control points, max(v, 0)), so
+a sample whose value lies within h of a kink moves the difference by up to
+its share: rare at h = 1e-5. The measured errors are printed by ``-s``; the
+worst seen was 4e-6 of max|fd|, 50 times below TOL, and a replay without the
+colour still to come (``drop_rest``) errs by more than 0.1 (detected).
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.errors import OptionError
+from rcq.march.march_ref import march_ref
+from tests.conftest import grid_scene
+
+ENV = np.array([0.5, 0.7, 1.0])
+PTS = "0 0.1 0.2 0.9 0.05; 0.35 0.9 0.4 0.1 0.5; 0.7 0.3 0.8 0.5 0.25; 1 0.95 0.9 0.2 0.9"
+SUN = {"type": "directional", "direction": [0.3, -0.5, -1.0], "irradiance": {"type": "rgb", "value": [1.5, 1.4, 1.2]}}
+TOL = 2e-4
+
+
+def _scene(rng, integrator, data=None, scale=2.0, light=False, shape=(4, 5, 6)):
+    data = rng.uniform(0, 1, shape).astype(np.float32) if data is None else data
+    d = grid_scene(data, integrator={"type": "raycast", **integrator}, res=(8, 8), env=ENV.tolist(), scale=scale,
+                   to_world=mi.ScalarTransform4f().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2]))
+    if light:
+        d["sun"] = SUN
+    return mi.load_dict(d), data
+
+
+def _rays(rng, n=48):
+    o = rng.normal(size=(n, 3))
+    o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = rng.uniform(-0.6, 0.6, (n, 3)) - o
+    return o, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def _reverse(scene, key, o, d, dL, drop_rest=False):
+    """The gradient of sum dL . L with respect to the traversed ``key``, by the replay."""
+    params = mi.traverse(scene)
+    dr.enable_grad(params[key])
+    params.update()
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    scene.integrator().renderer.backward(scene, ray, None, mi.Color3f(*dL.T.astype(np.float32)),
+                                         drop_rest=drop_rest)
+    return np.array(dr.grad(params[key]), dtype=np.float64)
+
+
+def _twin_loss(scene, o, d, dL, grid=None, opts=None):
+    R = scene.integrator().renderer
+    grid = R.grid(scene) if grid is None else grid
+    lights, view = R._lights_and_view(scene)
+    C, T = march_ref(grid, opts or R.options, o, d, lights=lights, view=view)
+    L = T[:, None] * ENV if C is None else C + T[:, None] * ENV
+    return float(np.sum(dL * L))
+
+
+def _central(f, x, h):
+    """Central differences of f at x (an array), entry by entry."""
+    x = np.array(x, dtype=np.float64)
+    out = np.zeros_like(x)
+    for idx in np.ndindex(x.shape):
+        p, m = x.copy(), x.copy()
+        p[idx] += h
+        m[idx] -= h
+        out[idx] = (f(p) - f(m)) / (2 * h)
+    return out
+
+
+def _fd(scene, kind, o, d, dL, h=1e-5):
+    R = scene.integrator().renderer
+    grid = R.grid(scene)
+    opts = R.options
+    if kind == "data":
+        data = grid.data.copy()
+
+        def f(x):
+            grid.data = x
+            try:
+                return _twin_loss(scene, o, d, dL, grid)
+            finally:
+                grid.data = data
+        return _central(f, data.astype(np.float64), h)
+    if kind == "scale":
+        s0 = grid.scale
+
+        def f(x):
+            grid.scale = float(x[0])
+            try:
+                return _twin_loss(scene, o, d, dL, grid)
+            finally:
+                grid.scale = s0
+        return _central(f, np.array([s0]), h)
+    if kind in ("tf_points_color", "tf_points_alpha"):
+        pts = opts.tf.points
+        x0 = pts[:, 1:4].T if kind == "tf_points_color" else pts[:, 4]  # (3, K) as the Color3f array reads
+        return _central(lambda x: _twin_loss(scene, o, d, dL, grid, opts.with_traversed(
+            {kind: x.T if kind == "tf_points_color" else x})), x0, h)
+    # a Phong coefficient
+    return _central(lambda x: _twin_loss(scene, o, d, dL, grid, opts.with_(**{kind: float(x[0])})),
+                    np.array([getattr(opts, kind)]), h)
+
+
+KEYS = {"data": "cube.interior_medium.sigma_t.data", "scale": "cube.interior_medium.scale"}
+
+CASES = [
+    # (integrator options, light, parameter kinds)
+    ({}, False, ("data", "scale")),
+    ({"tf": "linear", "tf_points": PTS}, False, ("data", "tf_points_color", "tf_points_alpha")),
+    ({"tf": "linear", "tf_points": PTS, "shading": "phong"}, True,
+     ("data", "tf_points_color", "tf_points_alpha", "ambient", "diffuse", "specular", "shininess")),
+    ({"tf": "linear", "tf_points": PTS, "order": "pre"}, False, ("data", "tf_points_color", "tf_points_alpha")),
+    ({"tf": "linear", "tf_points": PTS, "order": "pre", "interpolation": "goss"}, False,
+     ("data", "tf_points_color", "tf_points_alpha")),
+    ({"tf": "linear", "tf_points": PTS, "order": "pre", "shading": "phong"}, True, ("data", "diffuse")),
+    ({"tf": "linear", "tf_points": PTS, "order": "preintegrated"}, False, ("data",)),
+    ({"tf": "linear", "tf_points": PTS, "termination": 0.3, "samples_per_voxel": 3.0}, False,
+     ("data", "tf_points_alpha")),
+]
+
+
+def _id(case):
+    opts, _, kinds = case
+    return "-".join([f"{k}={v}" for k, v in opts.items() if k != "tf_points"] or ["physical"])
+
+
+@pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
+def test_reverse_matches_central_differences_of_the_twin(rng, case):
+    integrator, light, kinds = case
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    for kind in kinds:
+        scene, _ = _scene(np.random.default_rng(3), integrator, light=light)
+        key = KEYS.get(kind, f"integrator.{kind}")
+        g = _reverse(scene, key, o, d, dL)
+        fd = _fd(scene, kind, o, d, dL)
+        g = g.reshape(fd.shape)
+        err = np.abs(g - fd).max() / np.abs(fd).max()
+        print(f"{_id(case)} {kind}: max|g - fd| / max|fd| = {err:.2e} (max|fd| {np.abs(fd).max():.3g})")
+        assert np.abs(fd).max() > 1e-3, f"{kind}: no gradient to compare"
+        assert err < TOL, kind
+
+
+def test_the_colour_to_come_is_needed(rng):
+    """Dropping R_i (the radiance still to come) from dL/dtau is detected by the same comparison."""
+    scene, _ = _scene(np.random.default_rng(3), {"tf": "linear", "tf_points": PTS})
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    wrong = _reverse(scene, KEYS["data"], o, d, dL, drop_rest=True)
+    scene, _ = _scene(np.random.default_rng(3), {"tf": "linear", "tf_points": PTS})
+    fd = _fd(scene, "data", o, d, dL)
+    assert np.abs(wrong.reshape(fd.shape) - fd).max() / np.abs(fd).max() > 0.1
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"accumulation_bits": 12}, "accumulation_bits=0"),
+    ({"compositing": "back_to_front"}, "compositing='front_to_back'"),
+    ({"data_format": "uint8"}, "data_format='float32'"),
+])
+def test_settings_without_a_derivative_say_what_to_change(rng, change, match):
+    scene, _ = _scene(rng, {"tf": "linear", "tf_points": PTS, **change})
+    params = mi.traverse(scene)
+    dr.enable_grad(params[KEYS["data"]])
+    params.update()
+    img = mi.render(scene, params=params)
+    with pytest.raises(OptionError, match=match):
+        dr.backward(img)
