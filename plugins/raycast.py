@@ -97,7 +97,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         block = film.create_block()
         block.set_coalesce(block.coalesce() and spp >= 4)
         mi.ad.integrators.common.ADIntegrator._splat_to_block(
-            block, film, pos, value=L * weight, weight=1.0, alpha=1.0, aovs=[a * weight for a in aovs],
+            block, film, pos, value=L * weight, weight=1.0, alpha=1.0, aovs=list(aovs),  # unweighted, as C++ puts them
             wavelengths=ray.wavelengths)
         film.put_block(block)
         return film.develop()

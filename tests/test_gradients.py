@@ -39,9 +39,10 @@ SUN = {"type": "directional", "direction": [0.3, -0.5, -1.0], "irradiance": {"ty
 TOL = 2e-4
 
 
-def _scene(rng, integrator, data=None, scale=2.0, light=False, shape=(4, 5, 6)):
+def _scene(rng, integrator, data=None, scale=2.0, light=False, shape=(4, 5, 6), env=True):
     data = rng.uniform(0, 1, shape).astype(np.float32) if data is None else data
-    d = grid_scene(data, integrator={"type": "raycast", **integrator}, res=(8, 8), env=ENV.tolist(), scale=scale,
+    d = grid_scene(data, integrator={"type": "raycast", **integrator}, res=(8, 8), env=ENV.tolist() if env else None,
+                   scale=scale,
                    to_world=mi.ScalarTransform4f().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2]))
     if light:
         d["sun"] = SUN
@@ -71,7 +72,8 @@ def _twin_loss(scene, o, d, dL, grid=None, opts=None):
     grid = R.grid(scene) if grid is None else grid
     lights, view = R._lights_and_view(scene)
     C, T = march_ref(grid, opts or R.options, o, d, lights=lights, view=view)
-    L = T[:, None] * ENV if C is None else C + T[:, None] * ENV
+    env = ENV if scene.environment() is not None else 0.0
+    L = T[:, None] * env if C is None else C + T[:, None] * env
     return float(np.sum(dL * L))
 
 
@@ -121,11 +123,11 @@ def _fd(scene, kind, o, d, dL, h=1e-5):
                     np.array([getattr(opts, kind)]), h)
 
 
-KEYS = {"data": "cube.interior_medium.sigma_t.data", "scale": "cube.interior_medium.scale"}
+KEYS = {"data": "cube.interior_medium.sigma_t.data"}
 
 CASES = [
     # (integrator options, light, parameter kinds)
-    ({}, False, ("data", "scale")),
+    ({}, False, ("data",)),
     ({"tf": "linear", "tf_points": PTS}, False, ("data", "tf_points_color", "tf_points_alpha")),
     ({"tf": "linear", "tf_points": PTS, "shading": "phong"}, True,
      ("data", "tf_points_color", "tf_points_alpha", "ambient", "diffuse", "specular", "shininess")),
@@ -133,7 +135,6 @@ CASES = [
     ({"tf": "linear", "tf_points": PTS, "order": "pre", "interpolation": "goss"}, False,
      ("data", "tf_points_color", "tf_points_alpha")),
     ({"tf": "linear", "tf_points": PTS, "order": "pre", "shading": "phong"}, True, ("data", "diffuse")),
-    ({"tf": "linear", "tf_points": PTS, "order": "preintegrated"}, False, ("data",)),
     ({"tf": "linear", "tf_points": PTS, "termination": 0.3, "samples_per_voxel": 3.0}, False,
      ("data", "tf_points_alpha")),
 ]
@@ -185,3 +186,96 @@ def test_settings_without_a_derivative_say_what_to_change(rng, change, match):
     img = mi.render(scene, params=params)
     with pytest.raises(OptionError, match=match):
         dr.backward(img)
+
+
+def test_the_scale_derivative_is_the_data_derivative_weighed_by_the_data(rng):
+    """Mitsuba 3.9.1's heterogeneous medium traverses ``scale`` as a Python float (no gradient can be
+    enabled on it, for prbvolpath either). tau = scale * sigma_t(x) * length is bilinear in (scale, data), so
+    dL/dscale = sum_v data_v dL/ddata_v / scale: checked against central differences of the twin in scale."""
+    scene, _ = _scene(np.random.default_rng(3), {})
+    assert isinstance(mi.traverse(scene)["cube.interior_medium.scale"], float)
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    g = _reverse(scene, KEYS["data"], o, d, dL)
+    data = scene.integrator().renderer.grid(scene).data
+    fd = _fd(scene, "scale", o, d, dL)[0]
+    assert abs(np.sum(data * g.reshape(data.shape)) / 2.0 - fd) < TOL * abs(fd)
+
+
+# Near-opaque: every control point's opacity 1 - 2^-23 (float32's largest below 1, so that the kernel and
+# the twin see the same number), one sample per voxel: each segment has alpha = 1 - 1.2e-7 and rays that
+# cross 5 voxels end with T = 2^-115 = 2.4e-35. Fog: opacities 1e-9 per voxel length.
+OPAQUE = 1.0 - 2.0**-23
+
+
+@pytest.mark.parametrize("alpha, f", [(OPAQUE, 1.0), (1e-9, 2.0)], ids=["near-opaque", "fog"])
+def test_every_entry_is_accurate_on_near_opaque_and_fog_thin_rays(rng, alpha, f):
+    """Each gradient entry, not only the largest, within 1e-3 of its own central difference (the adjoint
+    divides by nothing; see rcq.march.adjoint); the data's entries within TOL of the largest.
+
+    A derivative in alpha passes through 1/(1 - alpha) = 8.4e6, exact in float32 where 1 - alpha is (AD of
+    neg_log1m's log(1 - a)). An opacity entry is a sum over segments of (T_{i+1} c_i - R_i) ... whose
+    terms cancel where neighbouring colours are alike (R_i is about T_{i+1} c_{i+1} behind a near-opaque
+    segment): the float32 inputs' rounding (6e-8) grows by that cancellation, not by the opacity; the worst
+    seen over 8 seeds was 2e-4. Central differences: h = 1e-10 in alpha (truncation (h / (1 - alpha))^2
+    = 7e-7 relatively, rounding 1e-16 / h = 1e-6), 0.05 in the colours (the loss is linear in them)."""
+    pts = f"0 0.2 0.5 0.9 {alpha!r}; 0.5 0.6 0.3 0.1 {alpha!r}; 1 0.9 0.6 0.3 {alpha!r}"
+    integrator = {"tf": "linear", "tf_points": pts, "samples_per_voxel": f, "termination": 0.0}
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    if alpha == OPAQUE:
+        R = _scene(np.random.default_rng(3), integrator)[0].integrator().renderer
+        scene = _scene(np.random.default_rng(3), integrator)[0]
+        _, T = march_ref(scene.integrator().renderer.grid(scene), R.options, o, d)
+        assert T.min() < 1e-30  # the hard case is there: float64 T down to 1e-60, below float32's range
+    # The loss is linear in the colours (no truncation error: a large step), smooth in alpha and data.
+    # Without an environment the fog's loss is its emission alone, 1e-9 of the one with it: differences of
+    # the twin's loss then keep their digits.
+    env = alpha == OPAQUE
+    for kind, h in (("tf_points_alpha", 1e-10), ("tf_points_color", 0.05),
+                    ("data", 1e-5)):
+        scene, _ = _scene(np.random.default_rng(3), integrator, env=env)
+        g = _reverse(scene, KEYS.get(kind, f"integrator.{kind}"), o, d, dL)
+        fd = _fd(scene, kind, o, d, dL, h=h)
+        g = g.reshape(fd.shape)
+        big = np.abs(fd) > 1e-6 * np.abs(fd).max()
+        rel = np.abs(g - fd)[big] / np.abs(fd)[big]
+        print(f"alpha={alpha:.3g} {kind}: max relative error per entry {rel.max():.2e}")
+        assert rel.max() < 1e-3 if kind != "data" else np.abs(g - fd).max() < TOL * np.abs(fd).max(), kind
+
+
+MODES = [
+    {},
+    {"tf": "linear", "tf_points": PTS},
+    {"tf": "linear", "tf_points": PTS, "order": "pre", "interpolation": "goss"},
+    {"tf": "linear", "tf_points": PTS, "order": "preintegrated"},
+    {"tf": "linear", "tf_points": PTS, "jitter": True, "opacity_aov": True},
+]
+
+
+@pytest.mark.parametrize("integrator", MODES, ids=[_id((m, 0, 0)) for m in MODES])
+def test_reverse_through_mi_render_agrees_with_forward_mode(rng, integrator):
+    """dr.backward through mi.render (the replay) against dr.forward through it (forward-mode AD of an
+    evaluated loop: no shared gradient code), along a random direction: <w, J v> = <J^T w, v>. This is the
+    check of the pre-integrated mode, which the float64 twin does not model."""
+    key = KEYS["data"]
+    scene, data = _scene(np.random.default_rng(3), integrator)
+    params = mi.traverse(scene)
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params=params, seed=4)
+    w = rng.uniform(0, 1, img.shape).astype(np.float32)
+    dr.backward(dr.sum(img * mi.TensorXf(w)))
+    g = np.array(dr.grad(params[key]), dtype=np.float64)
+    scene, _ = _scene(np.random.default_rng(3), integrator)
+    params = mi.traverse(scene)
+    v = rng.normal(size=g.shape).astype(np.float32)
+    dr.enable_grad(params[key])
+    params.update()
+    dr.set_grad(params[key], mi.TensorXf(v))
+    img = mi.render(scene, params=params, seed=4)
+    dr.forward_to(img)
+    fwd = float(np.sum(np.array(dr.grad(img), dtype=np.float64) * w))
+    rev = float(np.sum(g * v))
+    print(f"{_id((integrator, 0, 0))}: forward {fwd:.7g} reverse {rev:.7g}")
+    assert abs(fwd - rev) < 1e-4 * np.sum(np.abs(g * v))

@@ -87,23 +87,24 @@ def test_parameters_taken_before_a_render_stay_connected():
     assert float(mi.traverse(scene)["integrator.samples_per_voxel"][0]) == 6.0
 
 
-def test_asking_for_gradients_says_they_are_not_there_yet():
-    # Without this check Dr.Jit's backward pass would fail with "does not depend on the input
-    # variable(s)", which does not say that rcq renders primal images only.
+def test_the_tf_colours_opacities_and_phong_coefficients_are_differentiable_and_the_rest_not():
     import drjit as dr
 
-    scene = _scene()
+    scene = _scene(tf="linear", tf_points=PTS)
     params = mi.traverse(scene)
+    differentiable = {"tf_points_color", "tf_points_alpha", "ambient", "diffuse", "specular", "shininess"}
+    for key in params.keys():
+        if key.startswith("integrator."):
+            flags = params.flags(key)
+            is_diff = not (flags & int(mi.ParamFlags.NonDifferentiable))
+            assert is_diff == (key.split(".", 1)[1] in differentiable), key
+    # A gradient asked of the grid data reaches it (it used to be refused); without one the render is primal.
     key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
     dr.enable_grad(params[key])
     params.update()
-    with pytest.raises(Exception) as err:
-        mi.render(scene, params=params, spp=1)
-    chain, e = [], err.value
-    while e is not None:
-        chain.append(str(e))
-        e = e.__cause__ or e.__context__
-    assert any("raycast does not differentiate yet" in m and "prbvolpath" in m for m in chain), chain
+    img = mi.render(scene, params=params, spp=1)
+    dr.backward(dr.sum(img))
+    assert np.abs(np.array(dr.grad(params[key]))).max() > 0.0
     dr.disable_grad(params[key])
     params.update()
-    assert np.isfinite(np.array(mi.render(scene, spp=1))).all()  # and without gradients it renders
+    assert np.isfinite(np.array(mi.render(scene, spp=1))).all()
