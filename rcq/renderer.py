@@ -310,9 +310,6 @@ class VolumeRenderer:
             lights, view = self._lights_and_view(scene)
             plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=None)
         plan.skipper = None
-        if plan.source is not None:
-            raise OptionError("gradients with single scattering are not supported yet: set the medium's albedo "
-                              "to 0 (absorption only), or remove the scene's delta lights")
         return plan
 
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None):

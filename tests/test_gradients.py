@@ -279,3 +279,56 @@ def test_reverse_through_mi_render_agrees_with_forward_mode(rng, integrator):
     rev = float(np.sum(g * v))
     print(f"{_id((integrator, 0, 0))}: forward {fwd:.7g} reverse {rev:.7g}")
     assert abs(fwd - rev) < 1e-4 * np.sum(np.abs(g * v))
+
+
+def test_single_scattering_against_central_differences_of_the_kernel(rng, monkeypatch):
+    """Physical mode with albedo 0.6 and a sun: the colour of each segment is the scattered light, whose
+    shadow march the replay walks again (rcq.march.scatter). The float64 twin has no scattering, so the
+    reference is central differences of the float32 kernel itself along a random direction v:
+    (L(x + h v) - L(x - h v)) / 2h with h = 1e-2, whose truncation (h^2 L'''/6, the loss being smooth in
+    positive data) and rounding (6e-8 |L| / h) are both below 1e-4 of <g, v> here; bound 1e-3. Without
+    the shadow marches' adjoint (scattering treated as emission) the same comparison fails."""
+    key = KEYS["data"]
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+
+    def make():
+        data = np.random.default_rng(3).uniform(0.2, 1, (4, 5, 6)).astype(np.float32)
+        dct = grid_scene(data, integrator={"type": "raycast"}, res=(8, 8), env=ENV.tolist(), scale=2.0, albedo=0.6)
+        dct["sun"] = SUN
+        return mi.load_dict(dct), data
+
+    scene, data = make()
+    g = _reverse(scene, key, o, d, dL).reshape(data.shape)
+    v = rng.normal(size=data.shape)
+    scene, _ = make()
+    R, params = scene.integrator().renderer, mi.traverse(scene)
+    R.grid(scene)
+    assert R.scattering(scene) is not None
+
+    def loss(x):
+        params[key] = mi.TensorXf(x.astype(np.float32)[..., None])
+        params.update()
+        C, T, L_env, _ = R.trace(scene, ray, mi.Bool(True))
+        return float(np.sum(dL * (np.array(C, dtype=np.float64).T + np.array(T)[:, None] * ENV)))
+
+    h = 1e-2
+    fd = (loss(data + h * v) - loss(data - h * v)) / (2 * h)
+    rev = float(np.sum(g * v))
+    print(f"scattering: <g, v> {rev:.7g}, central difference {fd:.7g}")
+    assert abs(rev - fd) < 1e-3 * abs(fd)
+
+    import rcq.renderer
+
+    def without_shadow_adjoint(*args, **kwargs):
+        plan = make_plan(*args, **kwargs)
+        if plan.source is not None:
+            plan.source.backward = lambda *a: None
+        return plan
+
+    make_plan = rcq.renderer.make_plan
+    monkeypatch.setattr(rcq.renderer, "make_plan", without_shadow_adjoint)
+    scene, _ = make()
+    wrong = float(np.sum(_reverse(scene, key, o, d, dL).reshape(data.shape) * v))
+    assert abs(wrong - fd) > 1e-2 * abs(fd), (wrong, fd)

@@ -85,17 +85,20 @@ class Replay:
         self.drop_rest = drop_rest
 
     def stepper(self, comp):
-        """``step(acc, tau, color) -> acc``: the compositing step, and the segment's back-propagation.
+        """``step(acc, tau, color, after=None) -> acc``: the compositing step, and the segment's
+        back-propagation.
 
         ``tau`` and ``color`` are attached to the parameters (computed under
-        ``dr.resume_grad``); the state stays detached.
+        ``dr.resume_grad``); the state stays detached. ``after(w_c)``, if
+        given, back-propagates ``w_c . color`` where ``color`` was computed
+        detached (the single-scattering source, whose shadow march is a loop).
         """
         if not isinstance(comp, FloatFrontToBack):
             raise OptionError("gradients need compositing='front_to_back' with accumulation_bits=0")
         dC, dT, C_N, C_N_err, T_N = self.dC, self.dT, self.C, self.C_err, self.T
         drop_rest = self.drop_rest
 
-        def step(acc, tau, color):
+        def step(acc, tau, color, after=None):
             tau_d = dr.detach(tau)
             color_d = None if color is None else dr.detach(color)
             new = comp.step(acc, tau_d, color_d)
@@ -111,6 +114,8 @@ class Replay:
                     surrogate = surrogate + dr.sum(w_c * color)
                 if dr.grad_enabled(surrogate):
                     dr.backward_from(surrogate)
+            if after is not None and w_c is not None:  # the colour's own dependence (single scattering)
+                after(dr.detach(w_c))
             return new
 
         return step

@@ -199,11 +199,11 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
         length = e - s
         t_mid = 0.5 * (s + e)
         with dr.resume_grad(when=replay_step is not None):
-            tau, color, alpha, v_carried = _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e,
+            tau, color, alpha, v_carried, after = _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e,
                                                     length, t_mid, v_carried, reverse, sigma_scale, inv_h, dt,
                                                     corrected, h, replay_step is not None)
         if replay_step is not None:
-            acc = replay_step(acc, tau, color)
+            acc = replay_step(acc, tau, color, after)
         else:
             acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length) if comp.uses_alpha else None)
         taken += 1.0
@@ -221,9 +221,12 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
     """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
 
     Replaying, the pre-integrated front value is the carried one (the primal's
-    bits) with the gradient of its own lookup added: the state stays detached.
+    bits) with the gradient of its own lookup added: the state stays detached;
+    the single-scattering source is evaluated detached (its shadow march is a
+    loop of its own) and ``after(w_c)`` back-propagates the replay's colour
+    weight through the shadow marches. ``after`` is None otherwise.
     """
-    alpha = None
+    alpha, after = None, None
     if table_lookup is not None:
         v_new = lookup.eval(a + b * (s if reverse else e))[0]
         if replaying:  # front to back only: the carried value is the front one
@@ -244,5 +247,11 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         tau = dr.maximum(lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (length if corrected else h)
         color = None
         if source is not None:
-            color = source(dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
-    return tau, color, alpha, v_carried
+            x = dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o))
+            if replaying:
+                with dr.suspend_grad():
+                    color = source(x, V)
+                after = lambda w_c, x=x: source.backward(x, V, w_c)  # noqa: E731
+            else:
+                color = source(x, V)
+    return tau, color, alpha, v_carried, after

@@ -32,8 +32,12 @@ from rcq.volume.grid import Grid
 
 
 @dr.syntax
-def shadow_transmittance(grid: Grid, x, w, t_max, dt, M):
-    """exp(-scale * sum sigma * len) from world points x along unit w, up to t_max (``M``: world -> unit cube)."""
+def shadow_transmittance(grid: Grid, x, w, t_max, dt, M, weight=None):
+    """exp(-scale * sum sigma * len) from world points x along unit w, up to t_max (``M``: world -> unit cube).
+
+    ``weight`` (``mi.Float``): reverse mode (rcq.march.adjoint): each shadow segment's optical depth is
+    recomputed attached and ``weight * tau_k`` back-propagated (the adjoint of T_l = exp(-sum tau_k) for a
+    loss whose derivative in T_l is ``-weight / T_l``)."""
     a = M @ mi.Point3f(x)
     b = M @ mi.Vector3f(w)
     hit, t_near, t_far = unit_box_interval(a, b)
@@ -43,11 +47,18 @@ def shadow_transmittance(grid: Grid, x, w, t_max, dt, M):
     n = dr.select(live, segments.count(t0, t1, dt), 0.0)
     tau = mi.Float(0.0)
     j = mi.Float(0.0)
-    sigma_scale = dr.opaque(mi.Float, grid.scale)
+    sigma_scale = dr.opaque(mi.Float, grid.scale) if grid.scale_ad is None else grid.scale_ad
     lookup = grid.lookup
     while dr.hint(live, label="rcq_shadow_march"):
         s, e = segments.bounds(j, t0, t1, dt, n)
-        tau += dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+        if weight is None:
+            tau += dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+        else:
+            with dr.resume_grad():
+                tau_k = dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+                if dr.grad_enabled(tau_k):
+                    dr.backward_from(weight * tau_k)
+            tau += dr.detach(tau_k)
         j += 1.0
         live &= j < n
     return dr.exp(-tau)
@@ -70,4 +81,16 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt):
             J += hg(dr.dot(wi, L), g) * T_l * E
         return J * alb
 
+    def backward(x, wi, w_c):
+        """Reverse mode: back-propagate ``w_c . J(x, wi)`` through the shadow marches (J detached).
+
+        d(w_c . J)/d tau_k = -(w_c . alb p E_l) T_l for every segment k of light l's shadow ray."""
+        for light in lights:
+            L, E = light.at(x)
+            t_max = dr.norm(mi.Point3f(*light.vector) - x) if light.kind == "point" else mi.Float(dr.inf)
+            T_l = shadow_transmittance(grid, x, L, t_max, dt, M)
+            coef = -dr.sum(w_c * (hg(dr.dot(wi, L), g) * E * alb)) * T_l
+            shadow_transmittance(grid, x, L, t_max, dt, M, weight=coef)
+
+    source.backward = backward
     return source
