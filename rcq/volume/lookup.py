@@ -219,9 +219,12 @@ class DataLookup:
         return enc.astype(np.float64)
 
     # -- kernel -------------------------------------------------------------
+    #: how the adjoint of an attached lookup's gathers scatter-adds (rcq.march.adjoint): Dr.Jit's default
+    reduce_mode = dr.ReduceMode.Auto
+
     def _fetch(self, idx):
         if self.format == "float32":
-            return dr.gather(mi.Float, self.array, idx)
+            return dr.gather(mi.Float, self.array, idx, mode=self.reduce_mode)
         if self.format == "uint8":
             word = dr.gather(mi.UInt32, self.array, idx >> 2)
             code = (word >> ((idx & 3) << 3)) & 0xFF

@@ -1,0 +1,98 @@
+"""Peak memory of a reverse-mode gradient against the number of samples per ray.
+
+Each run is a fresh process: a 32^3 grid, a 128^2 image (one ray per pixel),
+physical mode, the gradient of sum(w * image) with respect to sigma_t.data.
+It reports the resident set size after a primal render (the kernels and the
+scene in memory) and the peak (``ru_maxrss``) after the gradient; the
+difference is what the gradient adds. Two ways:
+
+* ``replay``: ``mi.render(..., params) + dr.backward`` (rcq.march.adjoint);
+* ``naive``: Dr.Jit's AD through an evaluated loop (a kernel per step, the
+  AD graph kept for every step), ``dr.backward_from`` of the same loss: what
+  an integrator without an adjoint would do.
+
+f = samples per voxel (1 .. 64); a ray crosses about 32 voxels, so up to about
+2000 samples per ray.
+
+    python benchmarks/grad_memory.py [--fs 1,2,4,8,16,32,64] [--naive-max 16] [--json results-grad-memory.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+
+from common import git_rev, machine
+
+CHILD = r"""
+import resource, sys
+import numpy as np
+import rcq, drjit as dr, mitsuba as mi
+rcq.set_variant("llvm_ad_rgb")
+from common import sphere_density, volume_scene
+data = sphere_density(32) * 0.05
+scene = mi.load_dict(volume_scene(data, res=128, integrator={{"type": "raycast", "samples_per_voxel": {f},
+                                                             "termination": 0.0}}))
+key = [k for k in mi.traverse(scene).keys() if k.endswith("sigma_t.data")][0]
+img = mi.render(scene, spp=1); dr.eval(img); dr.sync_thread()
+def rss():
+    with open("/proc/self/status") as fh:
+        return int([l for l in fh if l.startswith("VmRSS")][0].split()[1]) / 1024
+before = rss()
+params = mi.traverse(scene)
+dr.enable_grad(params[key]); params.update()
+w = mi.TensorXf(np.random.default_rng(0).uniform(0, 1, (128, 128, 3)).astype(np.float32))
+if {mode!r} == "replay":
+    img = mi.render(scene, params=params, spp=1)
+    dr.backward(dr.sum(img * w))
+else:
+    integ = scene.integrator(); R = integ.renderer
+    with dr.suspend_grad():
+        film, sampler, spp, ray, weight, pos = integ._rays(scene, 0, 0, 1)
+    with dr.resume_grad():
+        plan = R.gradient_plan(scene); plan.loop_mode = "evaluated"
+        L, _ = R.sample(scene, ray, mi.Bool(True), sampler, plan=plan)
+        dr.backward_from(dr.sum(L * mi.Color3f(w.array[0::3], w.array[1::3], w.array[2::3])))
+g = dr.grad(params[key]); dr.eval(g); dr.sync_thread()
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(before, peak, float(dr.sum(dr.abs(g.array))[0]))
+"""
+
+
+def run(mode: str, f: float) -> dict:
+    t = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", CHILD.format(f=f, mode=mode)], capture_output=True, text=True,
+                         cwd=__file__.rsplit("/", 1)[0], timeout=1800)
+    if out.returncode != 0:
+        return {"mode": mode, "f": f, "error": out.stderr.strip().splitlines()[-1][:300]}
+    before, peak, gsum = (float(x) for x in out.stdout.split())
+    return {"mode": mode, "f": f, "rss_before_mib": round(before, 1), "peak_mib": round(peak, 1),
+            "added_mib": round(peak - before, 1), "grad_l1": gsum, "seconds": round(time.perf_counter() - t, 1)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--fs", default="1,2,4,8,16,32,64")
+    ap.add_argument("--naive-max", type=float, default=16.0, help="largest f for the naive way")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    rows = []
+    for f in (float(x) for x in args.fs.split(",")):
+        for mode in ("replay", "naive"):
+            if mode == "naive" and f > args.naive_max:
+                continue
+            row = run(mode, f)
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump({"machine": machine(), "rev": git_rev(), "date": time.strftime("%Y-%m-%d"), "rows": rows},
+                      fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
