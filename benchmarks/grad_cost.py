@@ -53,12 +53,12 @@ def main(argv=None) -> int:
         params = mi.traverse(scene)
         keys = [key for key in params.keys() if key.rsplit(".", 1)[-1] in keys or key.endswith(keys[0])]
 
-        def forward():
+        def forward(scene=scene):
             img = mi.render(scene, spp=1)
             dr.eval(img)
             dr.sync_thread()
 
-        def gradient():
+        def gradient(scene=scene, params=params, keys=keys):
             for key in keys:
                 dr.enable_grad(params[key])
             params.update()
