@@ -3,7 +3,10 @@
 1. Correctness: a small scene rendered with ``cuda_ad_rgb`` must match
    ``llvm_ad_rgb`` (the tested CPU variant) in every order, to float32
    rounding of the different backends (5e-5 here).
-2. Speed: the issue's GPU benchmark, 1024x1024 of a 512^3 grid (the sphere
+2. Gradients: reverse mode (the adjoint replay) on a small scene must match
+   the CPU's to 1e-4 of the largest entry (post, pre Goss); the cost of
+   image + gradient against a forward render (256^3 at 512^2).
+3. Speed: the issue's GPU benchmark, 1024x1024 of a 512^3 grid (the sphere
    density), post-classified, f = 2, unshaded and shaded; frames per second
    after a warm-up frame, median of 10.
 
@@ -50,6 +53,43 @@ def _render(variant: str, data, res: int, spp: int = 1, **integ):
     return scene, frame, first, np.array(img, dtype=np.float64)
 
 
+def _gradient(variant: str, data, res: int, **integ):
+    """(gradient of sum(w * image) in sigma_t.data as NumPy, forward seconds, image + gradient seconds)."""
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    options = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF, **integ}
+    d = volume_scene(data, res=res, integrator=options)
+    d["sensor"]["sampler"] = {"type": "stratified", "sample_count": 1, "jitter": False}
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    w = mi.TensorXf(np.random.default_rng(0).uniform(0, 1, (res, res, 3)).astype(np.float32))
+    times = {}
+    for _ in range(3):  # the first compiles
+        t0 = time.perf_counter()
+        dr.eval(mi.render(scene, spp=1))
+        dr.sync_thread()
+        times["forward"] = time.perf_counter() - t0
+        dr.enable_grad(params[key])
+        params.update()
+        t0 = time.perf_counter()
+        img = mi.render(scene, params=params, spp=1)
+        dr.backward(dr.sum(img * w))
+        g = dr.grad(params[key])
+        dr.eval(g)
+        dr.sync_thread()
+        times["gradient"] = time.perf_counter() - t0
+        grad = np.array(g)
+        dr.disable_grad(params[key])
+        params.update()
+    return grad, times["forward"], times["gradient"]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--variant", default="cuda_ad_rgb")
@@ -87,6 +127,23 @@ def main(argv=None) -> int:
         out["checks"].append({"options": integ, "max_abs_vs_llvm": err, "passed": bool(passed)})
         print(f"{args.variant} against llvm_ad_rgb, {integ}: max |difference| {err:.2e} "
               f"{'ok' if passed else 'FAILED'}", flush=True)
+
+    # Gradients (issue 17): the replay's scatter-adds are atomics on the GPU; the same gradient as on the CPU.
+    for integ in ({"order": "post"}, {"order": "pre", "interpolation": "goss"}):
+        ref, _, _ = _gradient("llvm_ad_rgb", small, 32, **integ)
+        g, _, _ = _gradient(args.variant, small, 32, **integ)
+        err = float(abs(g - ref).max() / abs(ref).max())
+        passed = err < 1e-4
+        ok &= passed
+        out["checks"].append({"gradient": integ, "max_rel_vs_llvm": err, "passed": passed})
+        print(f"{args.variant} gradient against llvm_ad_rgb, {integ}: max |difference| / max |g| {err:.2e} "
+              f"{'ok' if passed else 'FAILED'}", flush=True)
+    gn, gres = (64, 128) if args.quick else (256, 512)
+    _, t_fwd, t_grad = _gradient(args.variant, sphere_density(gn), gres)
+    out["timings"].append({"gradient_grid": gn, "image": gres, "forward_s": t_fwd, "image_and_gradient_s": t_grad,
+                           "ratio": t_grad / t_fwd})
+    print(f"{args.variant} {gn}^3 at {gres}^2: forward {t_fwd * 1e3:.1f} ms, image + gradient "
+          f"{t_grad * 1e3:.1f} ms ({t_grad / t_fwd:.2f}x)", flush=True)
 
     n, res = (64, 128) if args.quick else (512, 1024)
     data = sphere_density(n)
