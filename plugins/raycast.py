@@ -29,6 +29,28 @@ options, wrong values, NaN/Inf in the grid, malformed TFs, multi-channel
 grids, scenes without one heterogeneous medium) is rejected with an error
 that names the option or file; see the README's "Limits".
 
+Gradients, as Mitsuba's AD integrators take them (README, "Gradients")::
+
+    params = mi.traverse(scene)
+    keys = [k for k in params.keys() if k.endswith(("sigma_t.data", "tf_points_color", "tf_points_alpha"))]
+    for k in keys:
+        dr.enable_grad(params[k])
+    params.update()
+    img = mi.render(scene, params=params, spp=4, seed=i)   # primal image, attached
+    dr.backward(loss(img))                                  # render_backward: the adjoint replay
+    dr.grad(params[k])                                      # grid: (Z, Y, X, 1); TF: K colours / opacities
+
+Differentiable: the grid's ``sigma_t.data`` (every float mode), a linear
+TF's ``integrator.tf_points_color`` / ``tf_points_alpha`` (``post``, ``pre``),
+the Phong coefficients ``integrator.ambient`` / ``diffuse`` / ``specular`` /
+``shininess`` (``shading=phong``). ``dr.forward`` (``render_forward``) gives
+the image's derivative along ``dr.set_grad`` values. After an optimiser step,
+write the new values back with ``params[k] = ...`` and ``params.update()``
+(the TF values are validated: colours and opacities stay in [0, 1], so clip
+them); a grid update rebuilds rcq's copy of it. Lower level:
+``integrator.renderer.backward(scene, ray, sampler, dL)`` for rays of one's
+own (rcq.renderer.VolumeRenderer.backward).
+
 """
 
 
