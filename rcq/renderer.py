@@ -370,8 +370,22 @@ class VolumeRenderer:
             dr.eval(acc, T, dC, dT)
             replay = Replay(None if C is None else dC, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
                             T, drop_rest=drop_rest)
+            attached = plan.grid.lookup
+            if self.by_cells and C is None and set(self.gradient_inputs(scene)) == {"sigma_t.data"} \
+                    and plan.grid.wrap == "clamp":
+                # physical absorption: the explicit adjoint, gathered per cell (Replay.by_cells), from the
+                # detached lookup (the same float32 values, padded the same way)
+                replay.by_cells(self._grid.lookup)
+                plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=self._grid.lookup))
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
+            if replay.cells is not None:
+                dr.eval(replay.cells)
+                with dr.resume_grad():  # the padded grid's gradient to the scene's tensor (the gather's adjoint)
+                    dr.backward_from(dr.sum(attached.array * replay.cells))
             dr.eval()
+
+    #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
+    by_cells = True
 
     def sample(self, scene, ray, active=True, sampler=None, plan=None):
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan)

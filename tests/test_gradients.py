@@ -246,6 +246,7 @@ def test_every_entry_is_accurate_on_near_opaque_and_fog_thin_rays(rng, alpha, f)
 
 MODES = [
     {},
+    {"jitter": True, "opacity_aov": True, "termination": 0.2},
     {"tf": "linear", "tf_points": PTS},
     {"tf": "linear", "tf_points": PTS, "order": "pre", "interpolation": "goss"},
     {"tf": "linear", "tf_points": PTS, "order": "preintegrated"},
@@ -332,3 +333,19 @@ def test_single_scattering_against_central_differences_of_the_kernel(rng, monkey
     scene, _ = make()
     wrong = float(np.sum(_reverse(scene, key, o, d, dL).reshape(data.shape) * v))
     assert abs(wrong - fd) > 1e-2 * abs(fd), (wrong, fd)
+
+
+@pytest.mark.parametrize("integrator", [{}, {"samples_per_voxel": 5.0, "termination": 0.5}])
+def test_physical_replay_by_cells_equals_the_replay_through_ad(rng, integrator):
+    """Physical absorption's explicit adjoint (corner shares summed per cell, rcq.march.adjoint.Replay.by_cells)
+    against the replay through Dr.Jit's AD (eight scatter-adds per sample): the same sums in another order,
+    to float32 rounding (1e-6 of the largest entry); the FD comparison above runs by cells."""
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    out = {}
+    for cells in (True, False):
+        scene, _ = _scene(np.random.default_rng(3), integrator)
+        scene.integrator().renderer.by_cells = cells
+        out[cells] = _reverse(scene, KEYS["data"], o, d, dL)
+    assert np.abs(out[True]).max() > 1e-3
+    assert np.abs(out[True] - out[False]).max() < 1e-6 * np.abs(out[False]).max()

@@ -62,12 +62,38 @@ in whole segments, a set of measure zero); see the README's "Gradients".
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import drjit as dr
 import mitsuba as mi
 
 from rcq.errors import OptionError
 from rcq.optics.composite.floating import FloatFrontToBack
 from rcq.optics.opacity import TAU_MAX, one_minus_exp
+from rcq.volume.lookup import corner_weights
+
+
+@dataclass
+class CellState:
+    """The replay's loop state by cells: the compositing state, the cell the ray is in (its base index in
+    the padded grid, ``NO_CELL`` before the first) and the gradient gathered for its 8 corners."""
+
+    inner: object
+    base: mi.UInt32
+    g: tuple
+
+
+NO_CELL = 0xFFFFFFFF
+
+
+class _CellCompositor:
+    """The compositor seen through :class:`CellState` (the loop's ``alive`` reads the compositing state)."""
+
+    def __init__(self, comp):
+        self.comp, self.reverse, self.uses_alpha = comp, comp.reverse, comp.uses_alpha
+
+    def alive(self, state):
+        return self.comp.alive(state.inner)
 
 
 class Replay:
@@ -83,6 +109,47 @@ class Replay:
         self.dC, self.dT, self.C, self.C_err, self.T = dC, dT, C, C_err, T
         #: tests only: drop the colour to come (R_i), to show the tests see it
         self.drop_rest = drop_rest
+        #: physical absorption by cells: the padded grid's gradient (``mi.Float``), else None (see
+        #: :meth:`by_cells`)
+        self.cells = None
+        self._offsets = None
+
+    def by_cells(self, lookup) -> "Replay":
+        r"""Physical mode without scattering, the grid's data the only parameter: the explicit adjoint.
+
+        :math:`\tau_i = \max(v_i, 0)\,s\,\ell` with the trilinear value
+        :math:`v_i = \sum_k w_{ik} d_k`, so :math:`\partial\mathcal{L}/\partial d_k
+        = \sum_i w_\tau(i)\,s\,\ell\,[v_i > 0]\,w_{ik}`. A ray's consecutive
+        samples share a cell (f per voxel): the replay sums the eight corners'
+        shares in registers while the cell stays the same and scatter-adds them
+        when it changes (and at the end), instead of eight scatter-adds per
+        sample through Dr.Jit's AD. The sum is the same, in another order.
+        ``lookup``: the grid's detached :class:`~rcq.volume.lookup.DataLookup`;
+        :attr:`cells` receives the padded grid's gradient (its padding maps back
+        to the border voxels through the attached lookup's gather)."""
+        self.cells = dr.zeros(mi.Float, dr.width(lookup.array))
+        self._offsets = lookup.corner_offsets()
+        return self
+
+    # -- the loop state's wrapping (by cells only) ------------------------------
+    def wrap(self, acc):
+        if self.cells is None:
+            return acc
+        n = dr.width(acc.tau)
+        return CellState(acc, dr.full(mi.UInt32, NO_CELL, n), tuple(dr.zeros(mi.Float, n) for _ in range(8)))
+
+    def unwrap(self, state):
+        if self.cells is None:
+            return state
+        self._flush(state.base, state.g, state.base != NO_CELL)
+        return state.inner
+
+    def compositor(self, comp):
+        return comp if self.cells is None else _CellCompositor(comp)
+
+    def _flush(self, base, g, active):
+        for off, gk in zip(self._offsets, g, strict=True):
+            dr.scatter_reduce(dr.ReduceOp.Add, self.cells, gk, base + off, active & (gk != 0.0))
 
     def stepper(self, comp):
         """``step(acc, tau, color, after=None) -> acc``: the compositing step, and the segment's
@@ -93,10 +160,24 @@ class Replay:
         given, back-propagates ``w_c . color`` where ``color`` was computed
         detached (the single-scattering source, whose shadow march is a loop).
         """
-        if not isinstance(comp, FloatFrontToBack):
+        if not isinstance(comp, (FloatFrontToBack, _CellCompositor)):
             raise OptionError("gradients need compositing='front_to_back' with accumulation_bits=0")
         dC, dT, C_N, C_N_err, T_N = self.dC, self.dT, self.C, self.C_err, self.T
         drop_rest = self.drop_rest
+        if self.cells is not None:
+            inner, flush = comp.comp, self._flush
+
+            def step_cells(state, tau, color, cell):
+                base, w, dtau_dv = cell
+                new = inner.step(state.inner, tau, None)
+                gv = (-dT * T_N) * dtau_dv  # dL/dv: physical mode without colour, dL/dtau = -dT T_N
+                same = base == state.base
+                flush(state.base, state.g, ~same & (state.base != NO_CELL))
+                g = tuple(dr.select(same, gk, 0.0) + gv * wk for gk, wk in zip(state.g, corner_weights(w),
+                                                                            strict=True))
+                return CellState(new, base, g)
+
+            return step_cells
 
         def step(acc, tau, color, after=None):
             tau_d = dr.detach(tau)

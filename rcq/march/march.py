@@ -124,10 +124,14 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
         active &= hit
     comp = plan.compositor
     acc = comp.init(dr.width(a[0]), background)
+    if replay is not None:
+        acc = replay.wrap(acc)
     taken = mi.Float(0.0)
     for t0, t1 in (reversed(intervals) if comp.reverse else intervals):
         acc, steps = _march_interval(plan, acc, a, b, o, d, t0, t1, active & (t1 > t0), jitter, replay)
         taken += steps
+    if replay is not None:
+        acc = replay.unwrap(acc)
     if keep is not None:
         keep["acc"] = acc
     C, T = comp.finish(acc)
@@ -158,7 +162,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     lookup, classify, source = grid.lookup, plan.classify, plan.source
     table_lookup = None if plan.table is None else plan.table.lookup
     V = -mi.Vector3f(d)
-    comp = plan.compositor
+    comp = plan.compositor if replay is None else replay.compositor(plan.compositor)
     reverse = comp.reverse
     stop = comp.alive(acc) is not None
     if stop:
@@ -201,7 +205,8 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
         with dr.resume_grad(when=replay_step is not None):
             tau, color, alpha, v_carried, after = _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e,
                                                     length, t_mid, v_carried, reverse, sigma_scale, inv_h, dt,
-                                                    corrected, h, replay_step is not None)
+                                                    corrected, h, replay_step is not None,
+                                                    replay is not None and replay.cells is not None)
         if replay_step is not None:
             acc = replay_step(acc, tau, color, after)
         else:
@@ -217,7 +222,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
 
 
 def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length, t_mid, v_carried, reverse,
-             sigma_scale, inv_h, dt, corrected, h, replaying):
+             sigma_scale, inv_h, dt, corrected, h, replaying, cells=False):
     """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
 
     Replaying, the pre-integrated front value is the carried one (the primal's
@@ -243,6 +248,12 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
     elif classify is not None:
         color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
         tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
+    elif cells:  # physical mode's replay by cells (rcq.march.adjoint.Replay): the value's own derivative
+        v, base, w = lookup.cell(a + b * t_mid)
+        step = sigma_scale * (length if corrected else h)
+        tau = dr.maximum(v, 0.0) * step
+        after = (base, w, dr.select(v > 0.0, step, 0.0))  # d tau / d v
+        color = None
     else:
         tau = dr.maximum(lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (length if corrected else h)
         color = None

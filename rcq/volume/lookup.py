@@ -83,6 +83,14 @@ def _trilinear(fetch, base, w, strides):
     return _lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)
 
 
+def corner_weights(w):
+    """The trilinear weights of a cell's eight corners (x fastest), from the fractions (fx, fy, fz)."""
+    fx, fy, fz = w
+    gx, gy, gz = 1.0 - fx, 1.0 - fy, 1.0 - fz
+    return (gx * gy * gz, fx * gy * gz, gx * fy * gz, fx * fy * gz,
+            gx * gy * fz, fx * gy * fz, gx * fy * fz, fx * fy * fz)
+
+
 def padded_strides(res):
     """Element strides (x, y, z) of a grid of ``res`` = (X, Y, Z) padded by PAD on every side."""
     X, Y, _ = res
@@ -286,6 +294,18 @@ class DataLookup:
             return [_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)]
         base, w = self._cell(p)
         return [_trilinear(self._fetch, base, w, self.strides)]
+
+    def cell(self, p):
+        """``(v, base, (fx, fy, fz))``: the value at unit-cube points p (clamped borders, as :meth:`eval`), the
+        base index of its cell in the padded array and the weights; the value's derivative in corner
+        ``CORNERS[k]`` is ``corner_weights(w)[k]`` (nested lerps: d lerp(a, b, t) = (1 - t) da + t db)."""
+        base, w = self._cell(p)
+        return _trilinear(self._fetch, base, w, self.strides), base, w
+
+    def corner_offsets(self):
+        """The eight corners' index offsets from a cell's base, in the order of :func:`corner_weights`."""
+        _, sy, sz = self.strides
+        return (0, 1, sy, sy + 1, sz, sz + 1, sz + sy, sz + sy + 1)
 
     def eval_gradient(self, p):
         """``(v, [dv/du_x, dv/du_y, dv/du_z])``: value and central differences in unit-cube units."""
