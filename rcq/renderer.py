@@ -135,6 +135,7 @@ class _AttachedOptions:
 
     def __init__(self, opts, inputs: dict):
         self._opts = opts
+        self.empty_space_skipping = False  # a block empty now still has a gradient: not even built
         self.tf = opts.tf
         if opts.tf is not None and any(k in inputs for k in TF_ARRAYS):
             pts = opts.tf.points
