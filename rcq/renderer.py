@@ -382,7 +382,8 @@ class VolumeRenderer:
             if replay.cells is not None:
                 dr.eval(replay.cells)
                 with dr.resume_grad():  # the padded grid's gradient to the scene's tensor (the gather's adjoint)
-                    dr.backward_from(dr.sum(attached.array * replay.cells))
+                    dr.backward_from(dr.sum(attached.array * replay.cells),
+                                     flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             dr.eval()
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD

@@ -147,9 +147,13 @@ class Replay:
     def compositor(self, comp):
         return comp if self.cells is None else _CellCompositor(comp)
 
+    #: how the cells' scatter-adds run (Dr.Jit's choice: a copy per thread on the CPU, atomics on the GPU)
+    reduce_mode = dr.ReduceMode.Auto
+
     def _flush(self, base, g, active):
         for off, gk in zip(self._offsets, g, strict=True):
-            dr.scatter_reduce(dr.ReduceOp.Add, self.cells, gk, base + off, active & (gk != 0.0))
+            dr.scatter_reduce(dr.ReduceOp.Add, self.cells, gk, base + off, active & (gk != 0.0),
+                              mode=self.reduce_mode)
 
     def stepper(self, comp):
         """``step(acc, tau, color, after=None) -> acc``: the compositing step, and the segment's
