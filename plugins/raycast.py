@@ -29,6 +29,28 @@ options, wrong values, NaN/Inf in the grid, malformed TFs, multi-channel
 grids, scenes without one heterogeneous medium) is rejected with an error
 that names the option or file; see the README's "Limits".
 
+Gradients, as Mitsuba's AD integrators take them (README, "Gradients")::
+
+    params = mi.traverse(scene)
+    keys = [k for k in params.keys() if k.endswith(("sigma_t.data", "tf_points_color", "tf_points_alpha"))]
+    for k in keys:
+        dr.enable_grad(params[k])
+    params.update()
+    img = mi.render(scene, params=params, spp=4, seed=i)   # primal image, attached
+    dr.backward(loss(img))                                  # render_backward: the adjoint replay
+    dr.grad(params[k])                                      # grid: (Z, Y, X, 1); TF: K colours / opacities
+
+Differentiable: the grid's ``sigma_t.data`` (every float mode), a linear
+TF's ``integrator.tf_points_color`` / ``tf_points_alpha`` (``post``, ``pre``),
+the Phong coefficients ``integrator.ambient`` / ``diffuse`` / ``specular`` /
+``shininess`` (``shading=phong``). ``dr.forward`` (``render_forward``) gives
+the image's derivative along ``dr.set_grad`` values. After an optimiser step,
+write the new values back with ``params[k] = ...`` and ``params.update()``
+(the TF values are validated: colours and opacities stay in [0, 1], so clip
+them); a grid update rebuilds rcq's copy of it. Lower level:
+``integrator.renderer.backward(scene, ray, sampler, dL)`` for rays of one's
+own (rcq.renderer.VolumeRenderer.backward).
+
 """
 
 
@@ -66,7 +88,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 mi.set_property(old, new)
                 new = old
             self._traversed[name] = new
-            callback.put(name, new, mi.ParamFlags.NonDifferentiable)
+            flags = mi.ParamFlags.Differentiable if name in DIFFERENTIABLE else mi.ParamFlags.NonDifferentiable
+            callback.put(name, new, flags)
+        self.renderer.gradient_arrays = {k: v for k, v in self._traversed.items() if k in DIFFERENTIABLE}
 
     def parameters_changed(self, keys=None) -> None:
         traversed = getattr(self, "_traversed", {})
@@ -81,6 +105,65 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                     mi.set_property(traversed[k], _to_mitsuba(current[k]))
                 raise
 
+    # -- gradients --------------------------------------------------------------
+    def _rays(self, scene, sensor, seed, spp):
+        """The film prepared, a seeded sampler and the camera rays, as Mitsuba's AD integrators make them."""
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        base = mi.ad.integrators.common.ADIntegrator
+        sampler, spp = base.prepare(self, sensor, seed, spp, self.aov_names())
+        ray, weight, pos = base.sample_rays(self, scene, sensor, sampler)
+        return sensor.film(), sampler, spp, ray, weight, pos
+
+    def _splat(self, film, spp, pos, ray, L, weight, aovs):
+        block = film.create_block()
+        block.set_coalesce(block.coalesce() and spp >= 4)
+        mi.ad.integrators.common.ADIntegrator._splat_to_block(
+            block, film, pos, value=L * weight, weight=1.0, alpha=1.0, aovs=list(aovs),  # unweighted, as C++ puts them
+            wavelengths=ray.wavelengths)
+        film.put_block(block)
+        return film.develop()
+
+    def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
+        """Forward mode: the image's derivative along the gradients set on the parameters
+        (``dr.set_grad``), by forward-mode AD through the march (an evaluated loop)."""
+        with dr.suspend_grad():
+            film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
+            with dr.resume_grad():
+                plan = self.renderer.gradient_plan(scene)
+                # Dr.Jit differentiates a recorded loop forward only where its inputs' tangents exist before
+                # it: the evaluated loop (a kernel per step) carries them. Memory grows with the steps here.
+                plan.loop_mode = "evaluated"
+                L, aovs = self.renderer.sample(scene, ray, mi.Bool(True), sampler, plan=plan)
+                image = self._splat(film, spp, pos, ray, L, weight, aovs)
+                dr.forward_to(image)
+        return dr.grad(image)  # outside suspend_grad, which reads gradients as zero
+
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+        """Reverse mode: ``grad_in`` (the image's adjoint) into the parameters' gradients, by the
+        adjoint replay of :mod:`rcq.march.adjoint` (memory independent of the steps)."""
+        with dr.suspend_grad():
+            film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
+            # The adjoint radiance of each ray: the splatting and weight division differentiated.
+            with dr.resume_grad():
+                L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
+                dr.enable_grad(L)
+                aovs = [dr.ones(mi.Float, dr.width(ray)) for _ in self.aov_names()]
+                for a in aovs:
+                    dr.enable_grad(a)
+                image = self._splat(film, spp, pos, ray, L, weight, aovs)
+                dr.set_grad(image, grad_in)
+                dr.enqueue(dr.ADMode.Backward, image)
+                dr.traverse(dr.ADMode.Backward)
+                dL, daovs = dr.grad(L), [dr.grad(a) for a in aovs]
+            film.clear()
+            del image, L, aovs
+            self.renderer.backward(scene, ray, sampler, dL, daovs[0] if daovs else None,
+                                   drop_rest=self._drop_rest)
+
+    #: tests only: a replay without the colour still to come (to show that the tests detect it)
+    _drop_rest = False
+
     def sample(self, scene, sampler, ray, medium=None, active=True):
         L, aovs = self.renderer.sample(scene, ray, active, sampler)
         return L, mi.Bool(active), aovs
@@ -90,6 +173,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
 
     def to_string(self):
         return f"RaycastIntegrator[{self.renderer.options}]"
+
+
+#: traversed values that gradients reach (mi.ParamFlags.Differentiable)
+DIFFERENTIABLE = frozenset({"tf_points_color", "tf_points_alpha", "ambient", "diffuse", "specular", "shininess"})
 
 
 def _to_mitsuba(value):

@@ -84,11 +84,32 @@ def _trilinear(fetch, base, w, strides):
     return _lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)
 
 
+def corner_weights(w):
+    """The trilinear weights of a cell's eight corners (x fastest), from the fractions (fx, fy, fz)."""
+    fx, fy, fz = w
+    gx, gy, gz = 1.0 - fx, 1.0 - fy, 1.0 - fz
+    return (gx * gy * gz, fx * gy * gz, gx * fy * gz, fx * fy * gz,
+            gx * gy * fz, fx * gy * fz, gx * fy * fz, fx * fy * fz)
+
+
 def padded_strides(res):
     """Element strides (x, y, z) of a grid of ``res`` = (X, Y, Z) padded by PAD on every side."""
     X, Y, _ = res
     PX, PY = X + 2 * PAD, Y + 2 * PAD
     return (1, PX, PX * PY)
+
+
+def _wrap_index(i, n: float, wrap: str):
+    """Integer-valued float indices ``i`` wrapped into [0, n - 1] as Dr.Jit's ``tex_wrap`` wraps them:
+    clipped (clamp), a Euclidean modulo (repeat), every other period reflected (mirror)."""
+    if wrap == "clamp":
+        return dr.clip(i, 0.0, n - 1.0)
+    period = n if wrap == "repeat" else 2.0 * n
+    q = i - period * dr.floor(i / period)
+    # The vectorised division may round i / period across an integer: one period back.
+    q = dr.select(q < 0.0, q + period, dr.select(q >= period, q - period, q))
+    m = q if wrap == "repeat" else dr.select(q < n, q, 2.0 * n - 1.0 - q)  # mirror: reflected
+    return dr.clip(m, 0.0, n - 1.0)
 
 
 def wrapped_corners(p, res, strides, wrap: str, offsets):
@@ -103,14 +124,7 @@ def wrapped_corners(p, res, strides, wrap: str, offsets):
         w.append(x - x0)
         per = {}
         for o in offsets:
-            i = x0 + float(o)
-            period = n if wrap == "repeat" else 2.0 * n
-            q = i - period * dr.floor(i / period)
-            # The vectorised division may round i / period across an integer: one period back.
-            q = dr.select(q < 0.0, q + period, dr.select(q >= period, q - period, q))
-            m = q if wrap == "repeat" else dr.select(q < n, q, 2.0 * n - 1.0 - q)  # mirror: reflected
-            m = dr.clip(m, 0.0, n - 1.0)
-            per[o] = mi.UInt32(m + float(PAD)) * strides[axis]
+            per[o] = mi.UInt32(_wrap_index(x0 + float(o), n, wrap) + float(PAD)) * strides[axis]
         idx.append(per)
     return idx, w
 
@@ -128,16 +142,7 @@ def nearest_terms(p, res, strides, wrap: str, offsets=(0,)):
         x0 = dr.floor(x)
         per = {}
         for o in offsets:
-            i = x0 + float(o)
-            if wrap == "clamp":
-                m = dr.clip(i, 0.0, n - 1.0)
-            else:
-                period = n if wrap == "repeat" else 2.0 * n
-                q = i - period * dr.floor(i / period)
-                q = dr.select(q < 0.0, q + period, dr.select(q >= period, q - period, q))
-                m = q if wrap == "repeat" else dr.select(q < n, q, 2.0 * n - 1.0 - q)
-                m = dr.clip(m, 0.0, n - 1.0)
-            per[o] = mi.UInt32(m + float(PAD)) * strides[axis]
+            per[o] = mi.UInt32(_wrap_index(x0 + float(o), n, wrap) + float(PAD)) * strides[axis]
         idx.append(per)
     return idx
 
@@ -245,6 +250,30 @@ class DataLookup:
         del padded
         self.strides = padded_strides(self.res)
 
+    @classmethod
+    def attached(cls, array, res, wrap: str = "clamp", filter: str = "trilinear") -> "DataLookup":
+        """The lookup of the scene's own float32 tensor ``array`` (flat, (Z, Y, X)
+        order, as ``mi.traverse`` gives ``sigma_t.data``), kept in the AD graph.
+
+        The padded array is a ``dr.gather`` of ``array`` through the index map of
+        an edge padding (built on the host from indices, not values), so every
+        value and every lookup is the float32 one of the copying constructor, bit
+        for bit, and a gradient that reaches a padded element goes on to the
+        voxel it copies (the gather's adjoint is a scatter-add). Used only when a
+        gradient is asked of the grid: the fast path copies the data instead.
+        """
+        if wrap not in WRAPS:
+            raise OptionError(f"wrap mode must be one of {', '.join(WRAPS)} (got {wrap!r})")
+        X, Y, Z = (int(n) for n in res)
+        index = np.pad(np.arange(X * Y * Z, dtype=np.uint32).reshape(Z, Y, X), PAD, mode="edge").ravel()
+        self = cls.__new__(cls)
+        self.wrap, self.format, self.res = wrap, "float32", (X, Y, Z)
+        self.filter = filter
+        self.lo, self.step = 0.0, 1.0
+        self.array = dr.gather(mi.Float, array, mi.UInt32(index))
+        self.strides = padded_strides(self.res)
+        return self
+
     @property
     def _dtype(self):
         return {"float32": np.float32, "float16": np.float16, "uint8": np.uint8}[self.format]
@@ -269,9 +298,12 @@ class DataLookup:
         return enc.astype(np.float64)
 
     # -- kernel -------------------------------------------------------------
+    #: how the adjoint of an attached lookup's gathers scatter-adds (rcq.march.adjoint): Dr.Jit's default
+    reduce_mode = dr.ReduceMode.Auto
+
     def _fetch(self, idx):
         if self.format == "float32":
-            return dr.gather(mi.Float, self.array, idx)
+            return dr.gather(mi.Float, self.array, idx, mode=self.reduce_mode)
         if self.format == "uint8":
             word = dr.gather(mi.UInt32, self.array, idx >> 2)
             code = (word >> ((idx & 3) << 3)) & 0xFF
@@ -319,6 +351,18 @@ class DataLookup:
             return [_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)]
         base, w = self._cell(p)
         return [_trilinear(self._fetch, base, w, self.strides)]
+
+    def cell(self, p):
+        """``(v, base, (fx, fy, fz))``: the value at unit-cube points p (clamped borders, as :meth:`eval`), the
+        base index of its cell in the padded array and the weights; the value's derivative in corner
+        ``CORNERS[k]`` is ``corner_weights(w)[k]`` (nested lerps: d lerp(a, b, t) = (1 - t) da + t db)."""
+        base, w = self._cell(p)
+        return _trilinear(self._fetch, base, w, self.strides), base, w
+
+    def corner_offsets(self):
+        """The eight corners' index offsets from a cell's base, in the order of :func:`corner_weights`."""
+        _, sy, sz = self.strides
+        return (0, 1, sy, sy + 1, sz, sz + 1, sz + sy, sz + sy + 1)
 
     def eval_gradient(self, p):
         r"""``(v, [dv/du_x, dv/du_y, dv/du_z])``: value and central differences in unit-cube units.
