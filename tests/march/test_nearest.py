@@ -156,3 +156,27 @@ def test_nearest_march_matches_its_twin_and_skipping_changes_no_bit(rng, options
         images.append(render(scene, seed=2))
     assert renderer.plan(scene).skipper is not None
     assert np.array_equal(images[0], images[1])
+
+
+@pytest.mark.parametrize("integrator", [{}, {"tf": "linear", "tf_points": "0 0.1 0.2 0.9 0.05; 1 0.95 0.9 0.2 0.9"}],
+                         ids=["physical", "linear"])
+def test_gradient_under_nearest_matches_central_differences_of_the_twin(rng, integrator):
+    # The lookup of voxel floor(N u) is linear in the data: reverse mode by the replay against central
+    # differences of march_ref (which reads nearest too), entry by entry.
+    from tests.conftest import grid_scene
+    from tests.test_gradients import _fd, _rays, _reverse
+
+    data = np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32)
+    d = grid_scene(data, integrator={"type": "raycast", **integrator}, res=(8, 8), env=[0.5, 0.7, 1.0], scale=2.0,
+                   to_world=T().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2]))
+    d["cube"]["interior"]["sigma_t"]["filter_type"] = "nearest"
+    scene = mi.load_dict(d)
+    assert scene.integrator().renderer.grid(scene).filter == "nearest"
+    o, dirs = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    key = next(k for k in mi.traverse(scene).keys() if k.endswith("sigma_t.data"))
+    g = _reverse(scene, key, o, dirs, dL)
+    fd = _fd(scene, "data", o, dirs, dL)
+    g = g.reshape(fd.shape)
+    assert np.abs(fd).max() > 1e-3
+    assert np.abs(g - fd).max() / np.abs(fd).max() < 2e-4

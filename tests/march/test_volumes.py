@@ -272,3 +272,17 @@ def test_volume_tf_set_later_is_checked_too():
     renderer.set_options(volume_tf=json.dumps({"nowhere": "a.json"}))
     with pytest.raises(OptionError, match="'volume_tf' names 'nowhere'"):
         renderer.plans(scene)
+
+
+def test_gradients_with_several_volumes_are_refused():
+    import drjit as dr
+
+    scene = _scene({"type": "raycast"}, {k: _volume(**v) for k, v in TWO.items()})
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.startswith("right") and k.endswith("sigma_t.data"))
+    dr.enable_grad(params[key])
+    params.update()
+    with pytest.raises(OptionError, match="several volumes are not supported.*'right'"):
+        scene.integrator().renderer.gradient_inputs(scene)
+    with pytest.raises(OptionError, match="several volumes"):
+        scene.integrator().renderer.gradient_plan(scene, inputs={})
