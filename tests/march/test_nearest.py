@@ -72,7 +72,7 @@ def test_nearest_twin_matches_mitsuba(rng, wrap):
     np.testing.assert_allclose(nearest_ref(data, u, wrap), theirs, atol=1e-6)
 
 
-def _scene(integrator, filter_type="nearest"):
+def _scene(integrator, filter_type="nearest", wrap="clamp"):
     rng = np.random.default_rng(3)
     # coarse, with one dense voxel: nearest draws it as a sharp box, trilinear as a blur over its neighbours
     data = rng.uniform(0.1, 0.3, (3, 4, 3)).astype(np.float32)
@@ -87,16 +87,19 @@ def _scene(integrator, filter_type="nearest"):
                          "vol": {"type": "sphere", "radius": 0.9, "bsdf": {"type": "null"},
                                  "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": 1.5,
                                               "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
-                                                          "to_world": rotated, "filter_type": filter_type}}}})
+                                                          "to_world": rotated, "filter_type": filter_type,
+                                                          "wrap_mode": wrap}}}})
 
 
-def test_nearest_agrees_with_volpath():
-    # A rotated, anisotropic 3 x 4 x 3 grid under nearest inside a sphere (clamped border beyond the
-    # oriented box). Reading it trilinearly instead is told apart.
-    vp_scene = _scene({"type": "volpath", "max_depth": 1})
+@pytest.mark.parametrize("wrap", ["clamp", "repeat", "mirror"])
+def test_nearest_agrees_with_volpath(wrap):
+    # A rotated, anisotropic 3 x 4 x 3 grid under nearest inside a sphere (beyond the oriented box the
+    # wrap mode's voxels). Reading it trilinearly instead is told apart.
+    vp_scene = _scene({"type": "volpath", "max_depth": 1}, wrap=wrap)
     vp = render_batches(vp_scene, vp_scene.integrator(), batches=BATCHES, spp=SPP, seed0=100)
-    rc_scene = _scene({"type": "raycast", "samples_per_voxel": 8.0, "termination": 0.0})
-    assert rc_scene.integrator().renderer.grid(rc_scene).filter == "nearest"
+    rc_scene = _scene({"type": "raycast", "samples_per_voxel": 8.0, "termination": 0.0}, wrap=wrap)
+    assert (rc_scene.integrator().renderer.grid(rc_scene).filter,
+            rc_scene.integrator().renderer.grid(rc_scene).wrap) == ("nearest", wrap)
     rc = render_batches(rc_scene, rc_scene.integrator(), batches=4, spp=32, seed0=0)
     verdict, _ = agreement(rc, vp, alpha=0.001, floor=FLOOR)
     assert verdict.passed, str(verdict)
