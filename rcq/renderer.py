@@ -11,6 +11,7 @@ environment seen through the volume.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 
@@ -21,7 +22,7 @@ from rcq.errors import OptionError, SceneError
 from rcq.march.extent import medium_intervals, shape_is_grid_box
 from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march
-from rcq.march.scatter import make_source
+from rcq.march.scatter import Scattering, ShapeExit, env_directions, make_source, with_environment
 from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
@@ -82,7 +83,7 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     if opts.physical and scatter is not None:
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
         source = make_source(grid, lights, scatter[0], scatter[1],
-                             dr.opaque(mi.Float, grid.voxel_length / f_shadow))
+                             dr.opaque(mi.Float, grid.voxel_length / f_shadow), exit=getattr(scatter, "exit", None))
     skipper = None
     if opts.empty_space_skipping and grid.wrap == "clamp":  # the block bounds assume clamped borders
         key = opts.key("skip") + inputs + (opts.key("table") if table is not None else "")
@@ -153,25 +154,34 @@ class VolumeRenderer:
         if g.albedo is None:
             warnings.warn("the medium's albedo is not a constant; physical mode renders "
                           "absorption only (no scattering)", stacklevel=3)
-        elif g.albedo != 0.0 and not scene_lights(scene):
+        elif g.albedo != 0.0 and not scene_lights(scene) and scene.environment() is None:
             warnings.warn(
-                f"albedo {g.albedo} but no 'directional' or 'point' emitter: physical mode "
-                "scatters only those lights' light (not the environment's), so none is added",
+                f"albedo {g.albedo} but no emitter that physical mode scatters ('directional', 'point', "
+                "'constant', 'envmap'), so no scattered light is added",
+                stacklevel=3,
+            )
+        elif g.albedo != 0.0 and scene.environment() is not None and self.options.env_samples == 0:
+            warnings.warn(
+                f"albedo {g.albedo} and an environment emitter, but env_samples=0: the environment's "
+                "scattered light is left out (volpath includes it)",
                 stacklevel=3,
             )
 
-    def scattering(self, scene):
-        """(albedo, g) when single scattering is to be added, else None."""
+    def scattering(self, scene) -> Scattering | None:
+        """What single scattering needs (albedo, g, where shadow rays leave the medium, whether
+        the environment scatters: :class:`rcq.march.scatter.Scattering`) when it is to be added, else None."""
         g = self._grid
         if not self.options.physical or not g.albedo or g.albedo is None:
             return None
-        if not scene_lights(scene):
+        environment = scene.environment() is not None and self.options.env_samples > 0
+        if not scene_lights(scene) and not environment:
             return None
         if g.phase_g is None:
             raise SceneError(
                 f"single scattering knows the 'isotropic' and 'hg' phase functions, not {g.phase_name}"
             )
-        return (float(g.albedo), float(g.phase_g))
+        exit = None if self._box_path else ShapeExit(scene, g.shape, g.medium)
+        return Scattering(float(g.albedo), float(g.phase_g), exit, environment)
 
     def _lights_and_view(self, scene):
         """The lights and the camera direction the options use (shading, scattering)."""
@@ -198,8 +208,22 @@ class VolumeRenderer:
         lights, view = self._lights_and_view(scene)
         return make_plan(grid, self.options, lights, view, scatter=self.scattering(scene), caches=self.caches)
 
+    def _with_environment(self, plan: MarchPlan, scene, ray, sampler, active) -> MarchPlan:
+        """``plan`` with the environment's single scattering added to its source (directions drawn
+        here, once per ray, from ``sampler``; :mod:`rcq.march.scatter`), or ``plan`` as it is
+        where the scene has none (no environment, albedo 0, ``env_samples=0``, no sampler)."""
+        sc = self.scattering(scene) if plan.source is not None else None
+        if sc is None or not sc.environment or sampler is None:
+            return plan
+        opts, grid = self.options, plan.grid
+        f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
+        dirs = env_directions(scene.environment(), -ray.d, ray.o, sc.g, sampler, opts.env_samples, active)
+        source = with_environment(plan.source, grid, dirs, sc.albedo,
+                                  dr.opaque(mi.Float, grid.voxel_length / f_shadow), sc.exit)
+        return dataclasses.replace(plan, source=source)
+
     def sample(self, scene, ray, active=True, sampler=None):
-        plan = self.plan(scene)
+        plan = self._with_environment(self.plan(scene), scene, ray, sampler, active)
         env = scene.environment()
         L_env = None
         if env is not None:

@@ -18,13 +18,15 @@ from rcq.volume.gradient import gradient_ref
 from rcq.volume.grid import Grid, trilinear_ref
 
 
-def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), view=(0.0, 0.0, 1.0)):
+def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), view=(0.0, 0.0, 1.0), source=None):
     """Composite along rays; returns ``(C (N, 3) or None, T (N,))`` in float64.
 
     Args:
         grid: the volume (data, to_local, voxel length, scale).
         o, d: (N, 3) world-space ray origins and unit directions.
         lights, view: as for :func:`rcq.renderer.make_plan`.
+        source: physical mode's single-scattering source ``J(x, wi)`` (float64, (N, 3)), e.g.
+            :func:`rcq.march.scatter_ref.source_ref`; None: absorption only.
     """
     data, to_local, voxel_length, scale = grid.stored_data(), grid.to_local, grid.voxel_length, grid.scale
     o = np.asarray(o, dtype=np.float64)
@@ -64,10 +66,12 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
             tau = np.where(live, tau, 0.0)
             C += (T * -np.expm1(-tau))[:, None] * rgb
         tau = np.where(live, tau, 0.0)  # rays that are done (or missed) add nothing
+        if opts.tf is None and source is not None:
+            C += (T * -np.expm1(-tau))[:, None] * source(o + d * (0.5 * (s + e))[:, None], -d)
         T = T * np.exp(-tau)
         tau_acc = tau_acc + tau
         live = live & (i + 1 < n) & (tau_acc < tau_stop)
-    return (None if opts.tf is None else C), T
+    return (None if opts.tf is None and source is None else C), T
 
 
 def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str):

@@ -1,25 +1,59 @@
 r"""Single scattering in physical mode: the light scattered once to the camera.
 
-With albedo :math:`\varpi` and delta lights, the radiance along a camera ray is
+With albedo :math:`\varpi` the radiance along a camera ray is
 
 .. math::
 
-    L = \int_0^{d} T(0, t)\,\sigma_t(t)\,
-        \underbrace{\varpi \sum_l p(\omega_o, \omega_l)\,E_l\,T_l(t)}_{J(t)}\,dt
-        + T(0, d)\,L_{env},
+    L = \int_0^{d} T(0, t)\,\sigma_t(t)\,J(t)\,dt + T(0, d)\,L_{env},\qquad
+    J(t) = \varpi \Big[\sum_l p(\omega_i, \omega_l)\,E_l\,T_l(t)
+        + \int_{S^2} p(\omega_i, \omega)\,L_{env}(\omega)\,T_\omega(t)\,d\omega\Big],
 
 where :math:`T_l` is the transmittance from the point to light l (a shadow
 march at the camera march's step), :math:`E_l` the light's irradiance
 (``directional``) or intensity over the squared distance (``point``), and p the
 medium's phase function (:mod:`rcq.optics.phase`) at :math:`\cos\theta =
 \omega_i\cdot\omega_l`, :math:`\omega_i` pointing back to the camera. The
-source J is treated as constant over a segment, so the compositor's :math:`T_i(1-e^{-\tau_i})J_i` is the segment's exact
-contribution for constant J and :math:`\sigma_t`. Light that reaches the
-medium from the environment and scatters is not modelled, nor is multiple
-scattering.
+source J is treated as constant over a segment, so the compositor's
+:math:`T_i(1-e^{-\tau_i})J_i` is the segment's exact contribution for
+constant J and :math:`\sigma_t`. Multiple scattering is not modelled.
+
+**Where a shadow ray leaves the medium.** As in volpath: where it leaves the
+medium's shape, within the medium's world-axis-aligned box
+(:mod:`rcq.march.extent`); a non-convex shape may be re-entered. When the
+shape is the grid's own box (:func:`rcq.march.extent.shape_is_grid_box`)
+the box test suffices (:func:`shadow_transmittance`); otherwise
+:func:`shape_shadow_transmittance` walks the shadow ray through the scene
+with ``scene.ray_intersect`` and Mitsuba's ``spawn_ray``, as volpath's
+transmittance estimate does (``src/python/python/ad/integrators/volpath.py``).
+
+**The environment's term** (``constant``, ``envmap``) is the integral over
+the sphere; it is estimated by Monte Carlo with ``env_samples`` = K
+directions per camera sample. Each ray draws its directions once, from the
+sampler Mitsuba passes to ``sample()``, before the march:
+
+* from the phase function (:func:`sample_hg`, Mitsuba's ``src/phase/hg.cpp``
+  convention), pdf :math:`p_p = p`;
+* for an ``envmap``, also from the emitter (``sample_direction``, its
+  luminance importance sampling), pdf :math:`p_e`, combined with the phase
+  samples by the balance heuristic: a direction :math:`\omega` drawn by
+  either strategy weighs :math:`p(\omega)L_{env}(\omega)/(p_p(\omega)+p_e(\omega))`.
+  A ``constant`` environment is sampled from the phase function alone (its
+  weight :math:`p\,L/p_p = L` is then exact; only visibility varies).
+
+Every march sample of the ray reuses the ray's directions, each with its own
+shadow march from that sample. The estimate at each point is unbiased for
+every point, so its integral along the ray is too (the directions are
+correlated along a ray, not biased); the directions depend only on
+:math:`\omega_i` = -d, which is the same all along the ray, and on the
+environment's direction distribution, which for an infinitely distant
+emitter does not depend on the point. This keeps every random number out of
+the recorded loop (no sampler state in the loop) and lets the float64 twin
+(:func:`rcq.march.march_ref.env_source_ref`) take the same directions.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
@@ -29,6 +63,29 @@ from rcq.march import segments
 from rcq.march.intervals import unit_box_interval
 from rcq.optics.phase import hg
 from rcq.volume.grid import Grid
+
+
+@dataclass(frozen=True)
+class ShapeExit:
+    """The medium's shape and medium: shadow rays leave the medium through them (not the grid box)."""
+
+    scene: object
+    shape: object
+    medium: object
+
+
+@dataclass(frozen=True)
+class Scattering:
+    """What single scattering needs from the scene: albedo, HG g, where shadow rays leave
+    (None: the grid's box is the shape) and whether the environment scatters."""
+
+    albedo: float
+    g: float
+    exit: ShapeExit | None = None
+    environment: bool = False
+
+    def __getitem__(self, i):  # (albedo, g) as before
+        return (self.albedo, self.g)[i]
 
 
 @dr.syntax
@@ -53,10 +110,71 @@ def shadow_transmittance(grid: Grid, x, w, t_max, dt, M):
     return dr.exp(-tau)
 
 
-def make_source(grid: Grid, lights, albedo: float, g: float, dt):
-    """J(x, wi): the single-scattering source at world points x seen from direction wi (``mi.Color3f``)."""
+@dr.syntax
+def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M):
+    """As :func:`shadow_transmittance`, the medium being inside ``exit.shape`` and its box.
+
+    The ray starts inside the shape (x is a point of the medium) and is
+    walked through the scene as volpath walks it: every hit spawns a new ray
+    (Mitsuba's offsets); a hit on the shape with :math:`d\\cdot n < 0` enters
+    it, any other hit on it leaves it; other shapes are crossed. Each piece
+    inside is clipped to the medium's box (``intersect_aabb``) and to
+    ``t_max`` and marched at the step ``dt``.
+    """
+    a = M @ mi.Point3f(x)
+    b = M @ mi.Vector3f(w)
+    ray = mi.Ray3f(mi.Point3f(x), mi.Vector3f(w))
+    _, box_in, box_out = exit.medium.intersect_aabb(ray)
+    lo = dr.maximum(box_in, 0.0)
+    hi = dr.minimum(box_out, t_max)
+    shape_ptr = mi.ShapePtr(exit.shape)
+    scene = exit.scene
+    sigma_scale = dr.opaque(mi.Float, grid.scale)
+    lookup = grid.lookup
+    tau = mi.Float(0.0)
+    t_acc = mi.Float(0.0)
+    start = mi.Float(0.0)
+    inside = mi.Bool(True)
+    live = hi > lo
+    while dr.hint(live, label="rcq_shadow_walk"):
+        si = scene.ray_intersect(ray, live)
+        valid = si.is_valid()
+        t_hit = dr.select(valid, t_acc + si.t, dr.inf)
+        ours = valid & (si.shape == shape_ptr)
+        entering = ours & (dr.dot(si.n, ray.d) < 0.0)
+        leaving = ours & ~entering
+        ends = live & inside & (leaving | (t_hit >= hi) | ~valid)
+        p0 = dr.maximum(start, lo)
+        p1 = dr.minimum(t_hit, hi)
+        piece = ends & (p1 > p0)
+        n = dr.select(piece, segments.count(p0, p1, dt), 0.0)
+        j = mi.Float(0.0)
+        while dr.hint(piece, label="rcq_shadow_piece"):
+            s, e = segments.bounds(j, p0, p1, dt, n)
+            tau += dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+            j += 1.0
+            piece &= j < n
+        start = dr.select(entering & ~inside, t_hit, start)
+        inside = dr.select(entering, True, dr.select(leaving, False, inside))
+        live &= valid & (t_hit < hi)
+        t_acc = dr.select(live, t_hit, t_acc)
+        ray = dr.select(live, si.spawn_ray(ray.d), ray)
+    return dr.exp(-tau)
+
+
+def make_shadow(grid: Grid, dt, exit: ShapeExit | None = None):
+    """T(x, w, t_max): the shadow march for the grid's box (``exit`` None) or through the medium's shape."""
     M = mi.Transform4f(grid.to_local.astype(np.float32).tolist())
+    if exit is None:
+        return lambda x, w, t_max: shadow_transmittance(grid, x, w, t_max, dt, M)
+    return lambda x, w, t_max: shape_shadow_transmittance(grid, exit, x, w, t_max, dt, M)
+
+
+def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit | None = None):
+    """J(x, wi): the single-scattering source of the delta ``lights`` at world points x seen from direction
+    wi (``mi.Color3f``); shadow rays leave through ``exit`` (None: the grid's box)."""
     alb = dr.opaque(mi.Float, albedo)
+    shadow = make_shadow(grid, dt, exit)
 
     def source(x, wi):
         J = dr.zeros(mi.Color3f, dr.width(x))
@@ -66,8 +184,103 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt):
                 t_max = dr.norm(mi.Point3f(*light.vector) - x)
             else:
                 t_max = mi.Float(dr.inf)
-            T_l = shadow_transmittance(grid, x, L, t_max, dt, M)
+            T_l = shadow(x, L, t_max)
             J += hg(dr.dot(wi, L), g) * T_l * E
         return J * alb
 
     return source
+
+
+def sample_hg(wi, g: float, u):
+    r"""Directions from the HG phase function around ``wi`` (pointing back along the ray), as
+    Mitsuba's ``src/phase/hg.cpp`` samples them; ``u`` (``mi.Point2f``) uniform in [0, 1)².
+
+    In the frame of ``wi`` the direction is :math:`(\sin\theta\cos\phi, \sin\theta\sin\phi,
+    -\cos\theta)` with :math:`\cos\theta = (1+g^2-s^2)/(2g)`, :math:`s = (1-g^2)/(1-g+2gu_x)`
+    (the inverse CDF of HG in :math:`-\omega\cdot\omega_i`), :math:`\phi = 2\pi u_y`; g = 0:
+    :math:`\cos\theta = 1-2u_x`. Its pdf is :func:`rcq.optics.phase.hg` of
+    :math:`\omega_i\cdot\omega`.
+    """
+    if abs(g) < 1e-7:
+        cos_theta = 1.0 - 2.0 * u.x
+    else:
+        sqr = (1.0 - g * g) / (1.0 - g + 2.0 * g * u.x)
+        cos_theta = (1.0 + g * g - sqr * sqr) / (2.0 * g)
+    sin_theta = dr.safe_sqrt(1.0 - cos_theta * cos_theta)
+    sin_phi, cos_phi = dr.sincos(2.0 * dr.pi * u.y)
+    return mi.Frame3f(mi.Vector3f(wi)).to_world(mi.Vector3f(sin_theta * cos_phi, sin_theta * sin_phi, -cos_theta))
+
+
+def _color(spec):
+    """The variant's spectrum -> ``mi.Color3f`` (mono: grey)."""
+    if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
+        v = spec[0] if dr.size_v(spec) != 1 else spec
+        return mi.Color3f(v, v, v)
+    return mi.Color3f(spec)
+
+
+def is_constant_environment(env) -> bool:
+    return env.class_name() == "ConstantBackgroundEmitter"
+
+
+def env_directions(env, wi, o, g: float, sampler, k: int, active):
+    r"""The environment's K directions per ray and their weights: ``[(w, weight), ...]``.
+
+    ``weight`` (``mi.Color3f``) is :math:`p(\omega)L_{env}(\omega)/q(\omega)/K`, q the pdf of the
+    strategy (or the sum of both pdfs with the balance heuristic, ``envmap``): the environment's
+    single-scattering source at a point is albedo times the sum over directions of weight times
+    the shadow transmittance along w. ``o``: the rays' origins (the reference point of the
+    emitter's sampling, which for an environment fixes only ``ds.p``, not the direction).
+    """
+    width = dr.width(wi)
+    wi = mi.Vector3f(wi)
+    active = mi.Bool(active)
+    it = dr.zeros(mi.Interaction3f, width)
+    it.p = mi.Point3f(o)
+    both = not is_constant_environment(env)
+    out = []
+
+    def radiance(w):
+        si = dr.zeros(mi.SurfaceInteraction3f, width)
+        si.wi = -w
+        si.t = dr.inf
+        return _color(env.eval(si, active))
+
+    def env_pdf(w):
+        ds = dr.zeros(mi.DirectionSample3f, width)
+        ds.d = w
+        return env.pdf_direction(it, ds, active)
+
+    inv_k = 1.0 / k
+    for _ in range(k):
+        w = sample_hg(wi, g, sampler.next_2d(active))
+        p = hg(dr.dot(wi, w), g)
+        if both:
+            q = p + env_pdf(w)
+            weight = radiance(w) * dr.select(q > 0.0, p / q, 0.0)
+        else:
+            weight = radiance(w)  # p L / p
+        out.append((w, weight * inv_k))
+        if both:
+            ds, _ = env.sample_direction(it, sampler.next_2d(active), active)
+            p = hg(dr.dot(wi, ds.d), g)
+            q = p + ds.pdf
+            weight = radiance(ds.d) * dr.select((ds.pdf > 0.0) & (q > 0.0), p / q, 0.0)
+            out.append((ds.d, weight * inv_k))
+    return out
+
+
+def with_environment(source, grid: Grid, directions, albedo: float, dt, exit: ShapeExit | None = None):
+    """J(x, wi) of ``source`` plus the environment's in-scattered light along ``directions``
+    (from :func:`env_directions`), each with a shadow march from x."""
+    alb = dr.opaque(mi.Float, albedo)
+    shadow = make_shadow(grid, dt, exit)
+
+    def env_source(x, wi):
+        J = source(x, wi)
+        J_env = dr.zeros(mi.Color3f, dr.width(x))
+        for w, weight in directions:
+            J_env += weight * shadow(x, w, mi.Float(dr.inf))
+        return J + J_env * alb
+
+    return env_source

@@ -1,0 +1,102 @@
+r"""float64 NumPy twin of the single-scattering source (:mod:`rcq.march.scatter`).
+
+Written plainly and apart from the kernel: the shadow ray's pieces inside the
+medium are found in float64 (the grid's unit box; or a sphere, solved by the
+quadratic, within the medium's world-axis-aligned box), marched with the same
+segment layout (:mod:`rcq.march.segments`, in float64) and the float64
+lookup (:func:`rcq.volume.grid.trilinear_ref`). The environment's
+directions and weights are passed in (those :func:`rcq.march.scatter.
+env_directions` drew), so the twin checks everything after the draw:
+
+.. math::
+
+    J(x) = \varpi\Big[\sum_l p(\omega_i\cdot\omega_l)\,E_l\,T_l(x)
+           + \sum_k W_k\,T(x, \omega_k)\Big].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rcq.march import segments
+from rcq.march.intervals import unit_box_interval_ref
+from rcq.optics.phase import hg_ref
+from rcq.volume.grid import Grid, trilinear_ref
+
+
+def _tau_piece(grid: Grid, x, w, t0, t1, dt):
+    """Optical depth of the pieces [t0, t1] of the rays x + t w (world units), midpoint rule at dt."""
+    M = np.asarray(grid.to_local, dtype=np.float64)
+    a = x @ M[:3, :3].T + M[:3, 3]
+    b = w @ M[:3, :3].T
+    live = t1 > t0
+    t0 = np.where(live, t0, 0.0)
+    t1 = np.where(live, t1, 0.0)
+    n = np.where(live, segments.count(t0, t1, dt, xp=segments.NUMPY), 0.0)
+    tau = np.zeros(x.shape[0])
+    data = grid.stored_data()
+    for j in range(int(n.max(initial=0))):
+        s, e = segments.bounds(float(j), t0, t1, dt, n, xp=segments.NUMPY)
+        p = a + b * (0.5 * (s + e))[:, None]
+        sigma = np.maximum(trilinear_ref(data, p, grid.wrap), 0.0) * grid.scale
+        tau += np.where(j < n, sigma * (e - s), 0.0)
+    return tau
+
+
+def _world_box(grid: Grid):
+    corners = np.array([[i, j, k, 1.0] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) @ np.asarray(
+        grid.to_world, dtype=np.float64).T
+    return corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
+
+
+def _slab(lo, hi, x, w):
+    """[t_in, t_out] of the rays x + t w in the axis-aligned box [lo, hi]."""
+    t_in = np.full(x.shape[0], -np.inf)
+    t_out = np.full(x.shape[0], np.inf)
+    for i in range(3):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta, tb = (lo[i] - x[:, i]) / w[:, i], (hi[i] - x[:, i]) / w[:, i]
+        flat = w[:, i] == 0
+        inside = (x[:, i] >= lo[i]) & (x[:, i] <= hi[i])
+        t_in = np.maximum(t_in, np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb)))
+        t_out = np.minimum(t_out, np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb)))
+    return t_in, t_out
+
+
+def shadow_transmittance_ref(grid: Grid, x, w, t_max, dt, sphere=None):
+    """T from points x along unit w up to t_max: through the grid's unit box (``sphere`` None), or
+    through a sphere ``(centre, radius)`` that holds every x, within the medium's world box."""
+    x = np.asarray(x, dtype=np.float64)
+    w = np.asarray(w, dtype=np.float64)
+    t_max = np.broadcast_to(np.asarray(t_max, dtype=np.float64), x.shape[:1])
+    if sphere is None:
+        M = np.asarray(grid.to_local, dtype=np.float64)
+        _, t_near, t_far = unit_box_interval_ref(x @ M[:3, :3].T + M[:3, 3], w @ M[:3, :3].T)
+        t0, t1 = np.maximum(t_near, 0.0), np.minimum(t_far, t_max)
+    else:
+        # |x + t w - c|^2 = r^2 with |w| = 1: t = -b + sqrt(b^2 - c2), b = w.(x - c), c2 = |x - c|^2 - r^2
+        centre, radius = np.asarray(sphere[0], dtype=np.float64), float(sphere[1])
+        q = x - centre
+        bq = np.sum(w * q, axis=1)
+        t_exit = -bq + np.sqrt(np.maximum(bq * bq - (np.sum(q * q, axis=1) - radius * radius), 0.0))
+        lo, hi = _world_box(grid)
+        b_in, b_out = _slab(lo, hi, x, w)
+        t0 = np.maximum(b_in, 0.0)
+        t1 = np.minimum(np.minimum(b_out, t_exit), t_max)
+    return np.exp(-_tau_piece(grid, x, w, t0, t1, dt))
+
+
+def source_ref(grid: Grid, x, wi, albedo: float, g: float, dt, lights=(), directions=(), sphere=None):
+    """J(x, wi) (N, 3) in float64: the delta ``lights``' and the environment's ``directions``
+    (``[(w (N, 3), weight (N, 3)), ...]``) single scattering at points x (N, 3)."""
+    x = np.asarray(x, dtype=np.float64)
+    wi = np.asarray(wi, dtype=np.float64)
+    J = np.zeros_like(x)
+    for light in lights:
+        L, E = light.at_ref(x)
+        t_max = np.inf if light.kind == "directional" else np.linalg.norm(np.asarray(light.vector) - x, axis=1)
+        T = shadow_transmittance_ref(grid, x, L, t_max, dt, sphere)
+        J += (hg_ref(np.sum(wi * L, axis=1), g) * T)[:, None] * E
+    for w, weight in directions:
+        J += shadow_transmittance_ref(grid, x, w, np.inf, dt, sphere)[:, None] * np.asarray(weight, np.float64)
+    return albedo * J

@@ -1,0 +1,219 @@
+"""The environment's single scattering (``constant``, ``envmap``): sampling, twin, volpath.
+
+The source a march sample adds is :math:`\\varpi\\sum_k W_k T(x,\\omega_k)`
+with directions drawn once per ray (:mod:`rcq.march.scatter`). Checked here:
+the HG draw against Mitsuba's own ``hg`` sampler; the weights' expectation
+against a quadrature of :math:`\\int p\\,L_{env}\\,d\\omega` (unbiasedness, no
+shadow); the kernel against its float64 twin given the same directions
+(grid box and sphere exits, the march too); and whole images against volpath
+at ``max_depth = 2``, with the environment's term switched off detected.
+"""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import rcq.renderer
+from rcq.analysis.batches import render_batches
+from rcq.analysis.compare import sample_bound
+from rcq.analysis.stats import agreement
+from rcq.march import scatter
+from rcq.march.march import MarchPlan, march
+from rcq.march.march_ref import march_ref
+from rcq.march.scatter_ref import source_ref
+from rcq.optics import composite, phase
+from rcq.optics.shade import Light
+from rcq.options import RaycastOptions
+from rcq.volume.grid import find_grid
+from tests.march.env_scenes import envmap_exr, scene
+
+
+def _f(a):
+    return mi.Float(np.asarray(a, np.float32))
+
+
+def _v(a):
+    a = np.asarray(a, np.float32)
+    return mi.Vector3f(a[:, 0], a[:, 1], a[:, 2])
+
+
+def _np(v):
+    return np.array(v, dtype=np.float64).T
+
+
+def _unit(rng, n):
+    w = rng.normal(size=(n, 3))
+    return w / np.linalg.norm(w, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("g", [0.0, 0.3, -0.6, 0.9])
+def test_hg_draw_matches_mitsubas_sampler(rng, g):
+    n = 2000
+    wi = _unit(rng, n)
+    u = rng.uniform(0, 1, (n, 2))
+    ours = _np(scatter.sample_hg(_v(wi), g, mi.Point2f(_f(u[:, 0]), _f(u[:, 1]))))
+    med = mi.load_dict({"type": "heterogeneous", "phase": {"type": "hg", "g": g},
+                        "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(np.ones((2, 2, 2, 1), np.float32))}})
+    mei = dr.zeros(mi.MediumInteraction3f, n)
+    mei.wi = _v(wi)
+    mei.sh_frame = mi.Frame3f(mei.wi)
+    wo, _, pdf = med.phase_function().sample(mi.PhaseFunctionContext(None), mei, _f(u[:, 0]),
+                                              mi.Point2f(_f(u[:, 0]), _f(u[:, 1])))
+    theirs = _np(wo)
+    # The same inverse CDF: the same angle to wi for the same u_x (phi's origin is the frame's).
+    np.testing.assert_allclose(np.sum(ours * wi, 1), np.sum(theirs * wi, 1), atol=2e-5)
+    np.testing.assert_allclose(np.linalg.norm(ours, axis=1), 1.0, atol=1e-5)
+    # Mitsuba's pdf is the phase function at the drawn direction: ours evaluates it there.
+    np.testing.assert_allclose(phase.hg_ref(np.sum(ours * wi, 1), g), np.array(pdf), rtol=2e-3, atol=1e-6)
+
+
+def _env_emitter(kind, tmp_path):
+    if kind == "constant":
+        return mi.load_dict({"type": "constant", "radiance": {"type": "rgb", "value": [0.2, 0.3, 0.4]}})
+    return mi.load_dict({"type": "envmap", "filename": envmap_exr(tmp_path / "sky.exr")})
+
+
+def _quadrature(env, wi, g, n_theta=400, n_phi=800):
+    """int p(wi . w) L(w) dw over the sphere, midpoint rule in (cos theta, phi) (dw = dcos dphi)."""
+    c = -1 + (np.arange(n_theta) + 0.5) * 2 / n_theta
+    ph = (np.arange(n_phi) + 0.5) * 2 * np.pi / n_phi
+    C, P = np.meshgrid(c, ph, indexing="ij")
+    s = np.sqrt(1 - C * C)
+    w = np.stack([s * np.cos(P), s * np.sin(P), C], -1).reshape(-1, 3)
+    si = dr.zeros(mi.SurfaceInteraction3f, w.shape[0])
+    si.wi = -_v(w)
+    L = _np(env.eval(si))
+    p = phase.hg_ref(w @ wi, g)
+    return (p[:, None] * L).sum(0) * (2 / n_theta) * (2 * np.pi / n_phi)
+
+
+@pytest.mark.parametrize("kind, g", [("constant", 0.3), ("envmap", 0.0), ("envmap", 0.7), ("envmap", -0.5)])
+def test_env_weights_are_unbiased(tmp_path, kind, g):
+    # E[sum_k W_k] = int p L dw for every estimator the sampler implements (no shadow: T = 1).
+    env = _env_emitter(kind, tmp_path)
+    wi = np.array([0.3, 0.5, -0.81])
+    wi /= np.linalg.norm(wi)
+    n, k = 200_000, 2
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(7, n)
+    dirs = scatter.env_directions(env, _v(np.tile(wi, (n, 1))), mi.Point3f(0.0, 0.0, 0.0), g, sampler, k, True)
+    assert len(dirs) == (k if kind == "constant" else 2 * k)  # the emitter strategy only for an envmap
+    total = sum(_np(weight) for _, weight in dirs)
+    est, se = total.mean(0), total.std(0) / np.sqrt(n)
+    ref = _quadrature(env, wi, g)
+    assert np.all(np.abs(est - ref) < 4 * se + 2e-3 * ref), (est, ref, se)
+    if kind == "constant":  # phase sampling of a constant sky: each weight is L / K exactly
+        np.testing.assert_allclose(np.broadcast_to(total, (n, 3)), np.tile([0.2, 0.3, 0.4], (n, 1)), rtol=1e-5)
+
+
+def _sphere_scene(rng):
+    data = rng.uniform(0.0, 1.5, (7, 8, 6)).astype(np.float32)
+    d = scene({"type": "raycast"}, shape="sphere", env=("constant", 0.2))
+    d["medium_shape"]["interior"]["sigma_t"] = {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                                                "to_world": d["medium_shape"]["interior"]["sigma_t"]["to_world"]}
+    d["medium_shape"]["interior"]["scale"] = 2.0
+    return mi.load_dict(d)
+
+
+@pytest.mark.parametrize("exit", ["grid box", "sphere"])
+def test_source_matches_twin(rng, exit):
+    sc = _sphere_scene(rng)
+    grid = find_grid(sc)
+    n = 3000
+    x = _unit(rng, n) * 0.79 * rng.uniform(0.0, 1.0, (n, 1)) ** (1 / 3)  # inside the sphere of radius 0.8
+    x[:5] = [[0, 0, 0], [0.5, 0, 0], [0, -0.5, 0.25], [0.0, 0.0, 0.79], [-0.25, 0.25, -0.25]]  # exact points
+    wi = _unit(rng, n)
+    dirs = [(_unit(rng, n), rng.uniform(0, 1, (n, 3))) for _ in range(3)]
+    dirs[0][0][:3] = [[1, 0, 0], [0, -1, 0], [0, 0, 1]]  # axis-parallel shadow rays
+    lights = [Light("directional", (0.3, -1.0, -0.4), (0.8, 0.8, 0.7)), Light("point", (2.5, 2.0, 3.0), (6, 6, 6))]
+    dt = grid.voxel_length / 8
+    ex = None if exit == "grid box" else scatter.ShapeExit(sc, grid.shape, grid.medium)
+    src = scatter.make_source(grid, lights, 0.7, 0.4, mi.Float(dt), exit=ex)
+    src = scatter.with_environment(src, grid, [(_v(w), mi.Color3f(*np.asarray(c, np.float32).T)) for w, c in dirs],
+                                   0.7, mi.Float(dt), ex)
+    ours = _np(src(mi.Point3f(*x.T.astype(np.float32)), _v(wi)))
+    ref = source_ref(grid, x, wi, 0.7, 0.4, dt, lights, dirs, sphere=None if ex is None else ((0, 0, 0), 0.8))
+    # float32 positions and segment ends against float64: a segment count may differ by one at
+    # an exit (a piece of at most dt^2-order weight); 2e-3 absolute on sources of order 1.
+    err = np.abs(ours - ref)
+    assert err.max() < 2e-3 and err.mean() < 1e-4, (err.max(), err.mean())
+    # The twin can tell the exits apart (else this test could not fail)
+    other = source_ref(grid, x, wi, 0.7, 0.4, dt, lights, dirs, sphere=((0, 0, 0), 0.8) if ex is None else None)
+    assert np.abs(other - ref).max() > 0.05
+
+
+def test_march_with_environment_matches_twin(rng):
+    sc = _sphere_scene(rng)
+    grid = find_grid(sc)
+    opts = RaycastOptions.parse({"samples_per_voxel": 4.0, "termination": 0.0})
+    n = 2000
+    o = _unit(rng, n) * 3.0
+    d = rng.uniform(-0.7, 0.7, (n, 3)) - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    dirs = [(_unit(rng, n), rng.uniform(0, 1, (n, 3))) for _ in range(2)]
+    dt = grid.voxel_length / 2
+    src = scatter.with_environment(scatter.make_source(grid, (), 0.8, 0.0, mi.Float(dt)), grid,
+                                   [(_v(w), mi.Color3f(*np.asarray(c, np.float32).T)) for w, c in dirs],
+                                   0.8, mi.Float(dt))
+    comp = composite.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination, True)
+    C, T, _ = march(MarchPlan(grid, opts, comp, source=src), mi.Point3f(*o.T.astype(np.float32)), _v(d),
+                    mi.Float(np.inf), True)
+
+    def twin_source(x, wi):  # the ray's own directions: the twin's rays are the same N rays
+        return source_ref(grid, x, wi, 0.8, 0.0, dt, (), dirs)
+
+    C_ref, T_ref = march_ref(grid, opts, o, d, source=twin_source)
+    assert np.abs(_np(C) - C_ref).max() < 2e-3
+    assert np.abs(np.array(T) - T_ref).max() < 1e-3
+    assert C_ref.max() > 0.05  # there is scattered light
+
+
+RES = 16
+BATCHES, SPP = 8, 128
+
+
+def _agreement(kw, *, env_samples=1):
+    vp_scene = mi.load_dict(scene({"type": "volpath", "max_depth": 2}, res=RES, **kw))
+    vp = render_batches(vp_scene, vp_scene.integrator(), batches=BATCHES, spp=SPP, seed0=500)
+    floor = sample_bound(vp_scene, find_grid(vp_scene)) / (BATCHES * SPP)
+
+    def verdict(k):
+        rs = mi.load_dict(scene({"type": "raycast", "samples_per_voxel": 4.0, "termination": 0.0,
+                                 "env_samples": k}, res=RES, **kw))
+        rc = render_batches(rs, rs.integrator(), batches=4, spp=32, seed0=0)
+        return agreement(rc, vp, alpha=0.001, floor=floor)[0]
+
+    return verdict(env_samples), verdict(0)
+
+
+@pytest.mark.parametrize("case", ["constant + directional (the issue's scene)", "envmap", "sphere medium"])
+def test_environment_scattering_agrees_with_volpath(tmp_path, case):
+    kw = {"constant + directional (the issue's scene)": {},
+          "envmap": {"env": ("envmap", envmap_exr(tmp_path / "sky.exr")), "directional": False},
+          "sphere medium": {"shape": "sphere"}}[case]
+    with pytest.warns(UserWarning, match="env_samples=0"):
+        ok, off = _agreement(kw)
+    assert ok.passed, f"{case}: {ok}"
+    assert not off.passed, f"{case}: the environment's term left out passed too: {off}"
+
+
+def test_scenes_without_environment_scattering_build_no_env_work(monkeypatch):
+    # No environment, or albedo 0, or env_samples=0: the directions are never drawn, so the
+    # kernel traces no environment term (and the sampler is not asked for them).
+    def refuse(*a, **k):
+        raise AssertionError("env_directions called")
+
+    monkeypatch.setattr(rcq.renderer, "env_directions", refuse)
+    for kw, k in [({"env": None}, 1), ({"albedo": 0.0}, 1), ({}, 0)]:
+        s = mi.load_dict(scene({"type": "raycast", "env_samples": k}, res=4, **kw))
+        with pytest.warns(UserWarning) if k == 0 else _nowarn():
+            mi.render(s, spp=1)
+
+
+class _nowarn:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False
