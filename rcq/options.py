@@ -140,11 +140,12 @@ OPTIONS: tuple[Option, ...] = (
     Option("shadow_samples_per_voxel", "float", 2.0,
            "rate of the shadow march of single scattering (physical mode, albedo > 0, directional or point "
            "lights), capped at `samples_per_voxel`", lo=0.5, hi=64.0, traverse=True),
-    Option("env_samples", "integer", 1,
+    Option("env_samples", "integer", 4,
            "directions per camera sample for the environment's single scattering (physical mode, albedo > 0, "
            "a `constant` or `envmap` emitter): drawn from the phase function (and, for an `envmap`, as many "
            "from the emitter, combined by the balance heuristic), each with a shadow march; unbiased. "
-           "0 = the environment's scattered light is left out", lo=0, hi=256),
+           "0 = the environment's scattered light is left out (default 4: the most precision per second "
+           "measured, BENCHMARKS.md)", lo=0, hi=256),
     Option("opacity_correction", "boolean", True,
            "false: every sample gets the opacity of a whole voxel length whatever the step (the error the "
            "report's section 3.3 corrects; for demonstrations)"),

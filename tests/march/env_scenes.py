@@ -25,10 +25,11 @@ def envmap_exr(path, seed=3, w=32, h=16):
 
 
 def scene(integrator, *, env=("constant", 0.2), shape="cube", directional=True, res=16, albedo=0.8, g=0.3,
-          scale=6.0, spp=1):
+          scale=6.0, spp=1, grid_to_world=None, data=None, mesh=None, point=None):
     """The scatter.xml blobs (``scale``, HG ``g``, ``albedo``) in ``shape`` (``cube``: the grid's box;
-    ``sphere``: radius 0.8 inside the grid), lit by an optional directional light and ``env``:
-    None, ("constant", radiance) or ("envmap", filename)."""
+    ``sphere``: radius 0.8 inside the grid; ``mesh``: the obj file ``mesh``), lit by an optional
+    directional light, a point light at ``point`` and ``env``: None, ("constant", radiance) or
+    ("envmap", filename). ``data`` (Z, Y, X) replaces the blobs, ``grid_to_world`` the grid's placement."""
     d = {
         "type": "scene",
         "integrator": integrator,
@@ -42,14 +43,22 @@ def scene(integrator, *, env=("constant", 0.2), shape="cube", directional=True, 
     medium = {
         "type": "heterogeneous", "albedo": albedo, "scale": scale,
         "phase": {"type": "hg", "g": g} if g else {"type": "isotropic"},
-        "sigma_t": {"type": "gridvolume", "filename": scene_path("data/absorb.vol"), "to_world": GRID_TO_WORLD},
+        "sigma_t": {"type": "gridvolume", "filename": scene_path("data/absorb.vol"),
+                    "to_world": GRID_TO_WORLD if grid_to_world is None else grid_to_world},
     }
+    if data is not None:
+        medium["sigma_t"] = {"type": "gridvolume", "data": mi.TensorXf(np.asarray(data, np.float32)[..., None]),
+                             "to_world": medium["sigma_t"]["to_world"]}
     if shape == "cube":
         d["medium_shape"] = {"type": "cube", "bsdf": {"type": "null"}, "interior": medium}
     elif shape == "sphere":
         d["medium_shape"] = {"type": "sphere", "radius": 0.8, "bsdf": {"type": "null"}, "interior": medium}
+    elif shape == "mesh":
+        d["medium_shape"] = {"type": "obj", "filename": mesh, "bsdf": {"type": "null"}, "interior": medium}
     else:
         raise ValueError(shape)
+    if point is not None:
+        d["lamp"] = {"type": "point", "position": list(point), "intensity": {"type": "rgb", "value": [4.0, 4.0, 4.0]}}
     if directional:
         d["sun"] = {"type": "directional", "direction": [-0.5, -1, -0.3],
                     "irradiance": {"type": "rgb", "value": [3.0, 2.8, 2.5]}}
