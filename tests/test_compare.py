@@ -50,6 +50,9 @@ def test_compare_passes_and_catches_a_wrong_raycaster(tmp_path, capsys):
     assert "PASS" in text and "time to RMSE 0.001" in text
     res = json.load(open(out / "compare.json", encoding="utf-8"))
     assert res["agreement"]["passed"]
+    # volpath's offsets are reported, and a unit-size scene is far from the test's resolution
+    assert "volpath's ray offsets" in text and "WARNING: volpath's ray offsets" not in text
+    assert not res["offsets"]["warn"] and res["offsets"]["z_mean"] < 0.5
     assert res["reference_vs_exact"]["rmse"] < 1e-6
     for name in ("t_image.png", "speed_vs_error.png", "compare.csv"):
         assert (out / name).stat().st_size > 100
@@ -103,3 +106,26 @@ def test_compare_reaches_the_film_of_a_scene_without_res(tmp_path, capsys):
     assert res["key"]["film"] == [16, 16] and res["key"]["defines"] == {}  # the film set directly
     assert res["key"]["files"]["data/absorb.vol"] != "missing"
     assert res["agreement"]["passed"]
+
+
+def test_compare_reports_the_environments_share(tmp_path, capsys):
+    # scatter.xml (albedo 0.8, a directional light) under a constant sky of 0.2: the scene
+    import os
+    import shutil
+
+    text = open(scene_path("scatter.xml"), encoding="utf-8").read()
+    text = text.replace("    <shape ", '    <emitter type="constant"><rgb name="radiance" value="0.2"/></emitter>\n'
+                        "    <shape ", 1)
+    os.makedirs(tmp_path / "data", exist_ok=True)
+    shutil.copy(scene_path("data/absorb.vol"), tmp_path / "data" / "absorb.vol")
+    (tmp_path / "sky.xml").write_text(text, encoding="utf-8")
+    out = tmp_path / "cmp"
+    rc = cli.main(["compare", str(tmp_path / "sky.xml"), "-o", str(out), "--quick", "--res", "16",
+                   "--raycast", "env_samples=2"])
+    printed = capsys.readouterr().out
+    assert rc == 0, printed
+    res = json.load(open(out / "compare.json", encoding="utf-8"))
+    share = res["environment_scattering"]["share"]
+    # without it the image is 2.2e-2 darker on a mean of 0.185 (BENCHMARKS.md): about 12 %
+    assert 0.05 < share < 0.25, share
+    assert "of the image's light" in printed and "environment's single scattering" in printed

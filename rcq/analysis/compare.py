@@ -1,4 +1,4 @@
-"""``rcq compare``: raycast against Mitsuba's volpath, statistically and in speed.
+r"""``rcq compare``: raycast against Mitsuba's volpath, statistically and in speed.
 
 1. **Agreement.** ``raycast`` at a high rate (f = 16) and ``volpath`` each
    render independent batches; :func:`rcq.analysis.stats.agreement` tests
@@ -22,6 +22,21 @@
 3. **Multiple scattering.** For albedo > 0, the mean relative difference of
    ``volpath`` at unlimited depth to ``max_depth = 2``: the light the single-
    scattering model leaves out.
+
+With an environment emitter and albedo > 0, the report gives the share of
+the image's light that the environment's single scattering (a Monte Carlo
+estimate, ``env_samples`` directions per sample) carries: raycast's image
+against the same raycast with ``env_samples=0``.
+
+**volpath's own residual.** volpath re-spawns rays at every null interface
+from a point offset by :math:`(1+\max|p|)\cdot 8.94\times10^{-5}` along the
+normal (:mod:`rcq.analysis.offsets`): it marches a shifted line from a depth
+:math:`\epsilon` inside the medium. raycast's image does not change when a
+scene is scaled; volpath's bias grows as the scene shrinks (measured on an
+oblique view: -6.7e-4 at half-size 0.01, 1.3e-5 predicted at unit size).
+The report predicts that bias for the scene's pixels and says how many of
+the test's standard errors it is; it warns where it reaches one (in the
+image mean or in a pixel): there the test may be seeing volpath's offsets.
 """
 
 from __future__ import annotations
@@ -31,11 +46,14 @@ import json
 import math
 import os
 import time
+import warnings
 
 import mitsuba as mi
 import numpy as np
 
 from rcq.analysis.batches import render_batches
+from rcq.analysis.offsets import describe as describe_offsets
+from rcq.analysis.offsets import offset_check
 from rcq.analysis.stats import agreement
 from rcq.errors import OptionError
 from rcq.io import images as io
@@ -182,6 +200,22 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     opts_text = raycast_options or "f=16"
     progress(f"agreement raycast ({opts_text}) vs volpath (max_depth={max_depth}, {B_vp}x{spp_vp} spp): "
              f"{verdict}")
+    result["offsets"] = offset_check(scene, grid, rc, vp, floor)
+    progress(describe_offsets(result["offsets"]))
+    if scattering and scene.environment() is not None and probe.renderer.options.env_samples > 0:
+        no_env = mi.load_dict({"type": "raycast", "samples_per_voxel": 16.0, "termination": 0.0,
+                               **(raycast_options or {}), "env_samples": 0})
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "env_samples=0 leaves the term out": that is the point here
+            without = render_batches(scene, no_env, batches=2, spp=32, seed0=0)
+        total = float(rc[..., :3].mean())
+        result["environment_scattering"] = {
+            "env_samples": probe.renderer.options.env_samples, "mean_with": total,
+            "mean_without": float(without.mean()),
+            "share": float((total - without.mean()) / max(total, 1e-12))}
+        progress(f"environment's single scattering (Monte Carlo, env_samples="
+                 f"{probe.renderer.options.env_samples}): {100 * result['environment_scattering']['share']:.1f} % "
+                 "of the image's light")
 
     # 2. speed against error
     spp_rc = 4
@@ -260,6 +294,12 @@ def format_table(result: dict) -> str:
         flip = "-" if r["flip"] is None else f"{r['flip']:.4f}"
         lines.append(f"{r['method']:8s} {r['setting']:9s} {r['seconds']:8.3f} {r['compile_s']:8.3f} "
                      f"{r['rmse']:9.2e} {r['max_abs']:9.2e} {r['psnr_db']:7.1f} {flip:>7s}")
+    if "environment_scattering" in result:
+        e = result["environment_scattering"]
+        lines.append(f"environment's single scattering (Monte Carlo, env_samples={e['env_samples']}): "
+                     f"{100 * e['share']:.1f} % of the image's light")
+    if "offsets" in result:
+        lines.append(describe_offsets(result["offsets"]))
     for target, e in result["time_to_rmse"].items():
         lines.append(f"time to RMSE {target}: raycast {e['raycast'][0]:.3g} s ({e['raycast'][1]}), "
                      f"volpath {e['volpath'][0]:.3g} s ({e['volpath'][1]}): ratio {e['ratio']:.3g}")

@@ -1,0 +1,194 @@
+r"""volpath's ray offsets at null interfaces: the bias they put in a comparison, predicted.
+
+Where a ray crosses a null-BSDF surface, Mitsuba 3.9.1's ``volpath``
+(``src/integrators/volpath.cpp``: the null BSDF's sample, then
+``si.spawn_ray(...)``) continues from the offset point of
+``Interaction::offset_p`` (``include/mitsuba/render/interaction.h``):
+
+.. math::
+
+    o' = p + \mathrm{sign}(n\cdot d)\,\epsilon(p)\,n, \qquad
+    \epsilon(p) = (1 + \max_i |p_i|)\,\epsilon_{ray}, \qquad
+    \epsilon_{ray} = 1500 \cdot 2^{-24} \approx 8.94\times10^{-5}
+
+(``math::RayEpsilon<float>`` in ``include/mitsuba/core/math.h``): the new ray
+starts :math:`\delta = \epsilon\,n_{in}` beyond the surface, on the side it goes
+to (a medium interaction spawns without offset, its normal being zero; the
+offset at an exit falls outside the medium). Entering the medium, volpath
+therefore marches the line shifted by :math:`\delta`, from depth
+:math:`\epsilon`, to where that line leaves. Against the exact ray from the
+entry p to its exit q, with :math:`\Delta\tau = \tau_{volpath} - \tau`:
+
+.. math::
+
+    \Delta\tau \approx s\,\sigma_t(q)\,\epsilon\,\frac{n_q\cdot n_p}{n_q\cdot d}
+        + \epsilon \int_p^q s\,\nabla\sigma_t\cdot n_{in}\,dt
+
+(:math:`n_p`, :math:`n_q` the outward normals at entry and exit): the exit
+moves by the shift, a loss of :math:`\epsilon/|n_q\cdot d|` where the exit face
+is parallel to the entry face and nothing where it is perpendicular, and the
+shifted line crosses other voxels. volpath's pixel is then
+:math:`L\,(e^{-\Delta\tau}-1)` away from the exact one (absorption only; with
+scattering this is the order of magnitude). ``raycast`` has no offsets: its
+image does not change when the whole scene is scaled, while
+:math:`\epsilon` relative to the scene grows as the scene shrinks (the 1 in
+:math:`1+\max|p|` dominates below unit size).
+
+Measured (16², 4 × 1024 spp, a cube of half-size S holding a grid, volpath
+at S = 0.01 minus at S = 1, same seeds; ``tests/test_volpath_offsets.py``):
+an oblique orthographic view of a heterogeneous grid -6.7e-4 (predicted
+-6.5e-4: the lateral term wins), of a constant grid +1.2e-4 (predicted
++1.3e-4), an oblique perspective view +8.5e-5 (+9.6e-5); an axis-aligned
+orthographic view of a constant grid +1.5e-3 against the exact
+transmittance (every exit parallel to its entry). At S = 1 the predicted
+bias of these views is 4e-7 to 1.3e-5. At S = 0.001 the offset (9e-5) is
+a twentieth of the cube and volpath saw no medium at all there.
+
+:func:`predicted_offset_bias` traces the pixel centres' rays through the
+scene as volpath walks them and sums :math:`\Delta\tau` (computed, not
+expanded: :func:`offset_optical_depth`) over each ray's entries into the
+medium's shape; ``rcq compare`` warns when the bias it
+predicts is larger than the standard error its test resolves.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from rcq.volume.grid import Grid, trilinear_ref
+
+#: ``math::RayEpsilon<float>``: ``dr::Epsilon<float> * 1500`` (``include/mitsuba/core/math.h``)
+RAY_EPSILON = 2.0**-24 * 1500
+
+
+def offset_epsilon(p) -> np.ndarray:
+    """:math:`\\epsilon(p) = (1 + \\max_i|p_i|)\\,\\epsilon_{ray}` for world points p (N, 3)."""
+    return (1.0 + np.abs(np.asarray(p, dtype=np.float64)).max(axis=-1)) * RAY_EPSILON
+
+
+def _sigma_world(grid: Grid, p: np.ndarray) -> np.ndarray:
+    """sigma_t * scale at world points p (0 outside the medium's world-axis-aligned box)."""
+    M = np.asarray(grid.to_local, dtype=np.float64)
+    corners = np.array([[i, j, k, 1.0] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) @ np.linalg.inv(M).T
+    lo, hi = corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
+    inside = np.all((p >= lo) & (p <= hi), axis=-1)
+    u = p @ M[:3, :3].T + M[:3, 3]
+    return np.where(inside, np.maximum(trilinear_ref(grid.stored_data(), u, grid.wrap), 0.0) * grid.scale, 0.0)
+
+
+def _tau_segment(grid: Grid, a: np.ndarray, b: np.ndarray, steps: int) -> np.ndarray:
+    """Optical depth (float64 midpoint rule, ``steps`` points) of the segments a -> b (N, 3)."""
+    tau = np.zeros(a.shape[0])
+    length = np.linalg.norm(b - a, axis=1)
+    for k in range(steps):
+        tau += _sigma_world(grid, a + (b - a) * ((k + 0.5) / steps))
+    return tau * length / steps
+
+
+def offset_optical_depth(scene, grid: Grid, o, d, max_hits: int = 32, steps: int = 512) -> np.ndarray:
+    r"""volpath's optical depth minus the exact one, :math:`\Delta\tau`, for rays ``o + t d`` (N, 3).
+
+    At each entry p into the medium's shape the ray continues from Mitsuba's
+    offset point o' (``si.spawn_ray``: the offset of the module docstring) to
+    the exit q' that Mitsuba finds from there; the exact ray runs from p to its
+    own exit q on the same face, :math:`q = q' - \delta + \kappa d` with
+    :math:`\delta = o' - p` and :math:`\kappa = n_q\cdot\delta / n_q\cdot d` (exact
+    for a planar exit face, first order for a curved one). :math:`\Delta\tau` is the
+    difference of the two segments' optical depths (float64): it holds the
+    layer skipped at the entry, the exit moved by the shift (no net loss where
+    the exit face is perpendicular to the entry face, a loss of
+    :math:`\epsilon/|n\cdot d|` where it is parallel) and the lateral shift.
+    """
+    o = np.asarray(o, dtype=np.float64)
+    d = np.asarray(d, dtype=np.float64)
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    shape_ptr = mi.ShapePtr(grid.shape)
+    live = np.ones(o.shape[0], bool)
+    dtau = np.zeros(o.shape[0])
+    for _ in range(max_hits):
+        si = scene.ray_intersect(ray, mi.Bool(live))
+        valid = np.array(si.is_valid(), bool) & live
+        if not valid.any():
+            break
+        ours = valid & np.array(si.shape == shape_ptr, bool)
+        n_p = np.array(si.n, dtype=np.float64).T
+        entering = ours & (np.sum(n_p * d, axis=1) < 0.0)
+        spawned = si.spawn_ray(ray.d)
+        if entering.any():
+            p = np.array(si.p, dtype=np.float64).T
+            o2 = np.array(spawned.o, dtype=np.float64).T
+            si2 = scene.ray_intersect(spawned, mi.Bool(entering))
+            ok = entering & np.array(si2.is_valid() & (si2.shape == shape_ptr), bool)
+            q2 = np.array(si2.p, dtype=np.float64).T
+            n_q = np.array(si2.n, dtype=np.float64).T
+            delta = o2 - p
+            with np.errstate(divide="ignore", invalid="ignore"):
+                kappa = np.sum(n_q * delta, axis=1) / np.sum(n_q * d, axis=1)
+            q = q2 - delta + np.nan_to_num(kappa)[:, None] * d
+            idx = np.nonzero(ok)[0]
+            if idx.size:
+                dtau[idx] += (_tau_segment(grid, o2[idx], q2[idx], steps)
+                              - _tau_segment(grid, p[idx], q[idx], steps))
+        live = valid
+        ray = dr.select(mi.Bool(live), spawned, ray)
+    return dtau
+
+
+def pixel_rays(scene, sensor: int = 0):
+    """One ray per pixel, through its centre: ``(o, d)`` (H*W, 3) in the film's row order, and (H, W)."""
+    s = scene.sensors()[sensor]
+    W, H = (int(v) for v in s.film().crop_size())
+    y, x = np.mgrid[0:H, 0:W]
+    pos = mi.Point2f(((x.ravel() + 0.5) / W).astype(np.float32), ((y.ravel() + 0.5) / H).astype(np.float32))
+    ray, _ = s.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
+    return np.array(ray.o, dtype=np.float64).T, np.array(ray.d, dtype=np.float64).T, (H, W)
+
+
+def predicted_offset_bias(scene, grid: Grid, image: np.ndarray) -> np.ndarray:
+    """volpath minus the exact image (H, W), predicted from the offsets: :math:`L\\,(e^{-\\Delta\\tau}-1)`
+    with L the exact (``raycast``) image's channel mean; for albedo > 0 the magnitude is an estimate."""
+    o, d, (H, W) = pixel_rays(scene)
+    dtau = offset_optical_depth(scene, grid, o, d).reshape(H, W)
+    L = np.asarray(image, dtype=np.float64)
+    if L.ndim == 3:
+        L = L[..., :3].mean(axis=-1)
+    return L * np.expm1(-dtau)
+
+
+def offset_check(scene, grid: Grid, rc: np.ndarray, vp: np.ndarray, floor: float = 0.0) -> dict:
+    """The offsets' predicted bias against the resolution of ``rcq compare``'s test.
+
+    ``rc``, ``vp``: the batch stacks (B, H, W, C) of the agreement test. The
+    test resolves a per-pixel shift of about one standard error
+    :math:`\\sqrt{s_{rc}^2/B_{rc} + s_{vp}^2/B_{vp} + floor^2}` (its t statistic) and
+    an image-mean shift of about one standard error of the image mean; ``warn``
+    is set where the predicted bias reaches either, so that a failure (or a
+    pass) there may be volpath's offsets rather than raycast.
+    """
+    a = np.asarray(rc, dtype=np.float64)
+    b = np.asarray(vp, dtype=np.float64)
+    if a.ndim == 4:
+        a, b = a.mean(axis=-1), b.mean(axis=-1)
+    pred = predicted_offset_bias(scene, grid, a.mean(axis=0))
+    se_pixel = np.sqrt(a.var(axis=0, ddof=1) / a.shape[0] + b.var(axis=0, ddof=1) / b.shape[0] + floor**2)
+    ma, mb = a.reshape(a.shape[0], -1).mean(axis=1), b.reshape(b.shape[0], -1).mean(axis=1)
+    se_mean = float(np.sqrt(ma.var(ddof=1) / ma.size + mb.var(ddof=1) / mb.size))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z_pixel = np.where(se_pixel > 0, np.abs(pred) / se_pixel, 0.0)
+    z_mean = abs(float(pred.mean())) / se_mean if se_mean > 0 else 0.0
+    return {"predicted_mean": float(pred.mean()), "predicted_max_abs": float(np.abs(pred).max()),
+            "se_mean": se_mean, "z_mean": z_mean, "z_pixel_max": float(z_pixel.max(initial=0.0)),
+            "warn": bool(z_mean >= 1.0 or z_pixel.max(initial=0.0) >= 1.0)}
+
+
+def describe(check: dict) -> str:
+    """One line for ``rcq compare``'s report."""
+    text = (f"volpath's ray offsets at null interfaces (epsilon = (1 + max|p|) * 8.94e-5, rcq.analysis.offsets): "
+            f"predicted image-mean bias {check['predicted_mean']:+.2e} ({check['z_mean']:.2f} standard errors of "
+            f"the test; at most {check['z_pixel_max']:.2f} in a pixel)")
+    if check["warn"]:
+        text = ("WARNING: " + text + ": the scene is small enough for volpath's offsets to show at this spp; "
+                "a disagreement may be volpath's (scale the scene up, e.g. to unit size)")
+    return text
