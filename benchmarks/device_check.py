@@ -3,6 +3,10 @@
 1. Correctness: a small scene rendered with ``cuda_ad_rgb`` must match
    ``llvm_ad_rgb`` (the tested CPU variant) in every order, to float32
    rounding of the different backends (5e-5 here).
+   Physical single scattering with a constant environment in a sphere-shaped
+   medium (shadow rays walked with ``scene.ray_intersect`` inside the march:
+   nested recorded loops with ray tracing): Monte Carlo, so the image means
+   must agree within 2 %, with no NaN.
 2. Speed: the issue's GPU benchmark, 1024x1024 of a 512^3 grid (the sphere
    density), post-classified, f = 2, unshaded and shaded; frames per second
    after a warm-up frame, median of 10.
@@ -50,6 +54,32 @@ def _render(variant: str, data, res: int, spp: int = 1, **integ):
     return scene, frame, first, np.array(img, dtype=np.float64)
 
 
+def _scatter_mean(variant: str, data) -> float:
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    T = mi.ScalarTransform4f
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 2.0, "env_samples": 2},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 16}},
+        "sun": {"type": "directional", "direction": [-0.5, -1, -0.3], "irradiance": {"type": "rgb", "value": 3.0}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.2}},
+        "ball": {"type": "sphere", "radius": 0.8, "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.8, "scale": 6.0, "phase": {"type": "hg", "g": 0.3},
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}}})
+    img = np.array(mi.render(scene, spp=16, seed=3), dtype=np.float64)
+    dr.sync_thread()
+    return float(img.mean()) if np.isfinite(img).all() else float("nan")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--variant", default="cuda_ad_rgb")
@@ -87,6 +117,14 @@ def main(argv=None) -> int:
         out["checks"].append({"options": integ, "max_abs_vs_llvm": err, "passed": bool(passed)})
         print(f"{args.variant} against llvm_ad_rgb, {integ}: max |difference| {err:.2e} "
               f"{'ok' if passed else 'FAILED'}", flush=True)
+
+    ref, got = _scatter_mean("llvm_ad_rgb", small), _scatter_mean(args.variant, small)
+    passed = bool(abs(got - ref) <= 0.02 * abs(ref))  # NaN fails
+    ok &= passed
+    out["checks"].append({"options": "physical, env scattering, sphere medium", "mean_llvm": ref,
+                          "mean_variant": got, "passed": passed})
+    print(f"{args.variant} against llvm_ad_rgb, environment scattering in a sphere: image mean {got:.5f} vs "
+          f"{ref:.5f} {'ok' if passed else 'FAILED'}", flush=True)
 
     n, res = (64, 128) if args.quick else (512, 1024)
     data = sphere_density(n)
