@@ -30,7 +30,14 @@ def test_hg_matches_mitsuba(rng, g):
     ours = np.array(phase.hg(mi.Float(np.sum(wi * wo, 1).astype(np.float32)), g))
     ref = phase.hg_ref(np.sum(wi * wo, 1), g)
     np.testing.assert_allclose(ours, theirs, rtol=1e-4)
-    np.testing.assert_allclose(ours, ref, rtol=1e-5)
+    # float32 against float64: the denominator 1 + g^2 + 2 g cos is formed from terms up to
+    # (1 + |g|)^2, each rounded (and cos itself to float32), so its relative error is at most
+    # ~4 * 2^-24 (1 + |g|)^2 / denom, and p ~ denom^-1.5 takes 1.5 times that: near the forward
+    # peak at g = 0.9 (denom ~ 0.01) this exceeds 1e-5 (a seed of an earlier fixed 1e-5 tolerance failed).
+    c = np.sum(wi * wo, 1)
+    denom = 1 + g * g + 2 * g * c
+    bound = 1.5 * 4 * 2.0**-24 * (1 + abs(g)) ** 2 / denom + 1e-7
+    assert np.all(np.abs(ours - ref) <= bound * ref), float(np.max(np.abs(ours - ref) / (bound * ref)))
 
 
 def test_shadow_march_matches_exact_optical_depth(rng):
