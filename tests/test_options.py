@@ -42,7 +42,7 @@ CHANGED = {
     "data_format": ("float16", {}),
     "jitter": (True, {}),
     "shadow_samples_per_voxel": (1.0, {}),
-    "env_samples": (4, {}),
+    "env_samples": (2, {}),
     "opacity_correction": (False, {}),
     "opacity_aov": (True, {}),
 }
