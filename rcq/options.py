@@ -145,7 +145,8 @@ OPTIONS: tuple[Option, ...] = (
            "a `constant` or `envmap` emitter): drawn from the phase function (and, for an `envmap`, as many "
            "from the emitter, combined by the balance heuristic), each with a shadow march; unbiased. "
            "0 = the environment's scattered light is left out (default 4: the most precision per second "
-           "measured, BENCHMARKS.md)", lo=0, hi=256),
+           "measured, BENCHMARKS.md; at most 16: the kernel holds one shadow march per direction, use more "
+           "spp beyond)", lo=0, hi=16),
     Option("opacity_correction", "boolean", True,
            "false: every sample gets the opacity of a whole voxel length whatever the step (the error the "
            "report's section 3.3 corrects; for demonstrations)"),
