@@ -187,10 +187,12 @@ def _agreement(kw, *, env_samples=1):
     return verdict(env_samples), verdict(0)
 
 
-@pytest.mark.parametrize("case", ["constant + directional (the issue's scene)", "envmap", "sphere medium"])
+@pytest.mark.parametrize("case", ["constant + directional (the issue's scene)", "envmap", "envmap, isotropic",
+                                  "sphere medium"])
 def test_environment_scattering_agrees_with_volpath(tmp_path, case):
     kw = {"constant + directional (the issue's scene)": {},
           "envmap": {"env": ("envmap", envmap_exr(tmp_path / "sky.exr")), "directional": False},
+          "envmap, isotropic": {"env": ("envmap", envmap_exr(tmp_path / "sky.exr")), "g": 0.0},
           "sphere medium": {"shape": "sphere"}}[case]
     with pytest.warns(UserWarning, match="env_samples=0"):
         ok, off = _agreement(kw)
