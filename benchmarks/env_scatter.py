@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     mi.util.write_bitmap(sky, mi.Bitmap(img), write_async=False)
     envs = {"constant 0.2": {"type": "constant", "radiance": {"type": "rgb", "value": 0.2}},
             "envmap": {"type": "envmap", "filename": sky}}
-    ks = (0, 1, 2, 4)
+    ks = (0, 1, 2, 4, 8)
     result = {"machine": machine(), "git": git_rev(), "date": time.strftime("%Y-%m-%d"), "args": vars(args),
               "cases": {}}
     import warnings

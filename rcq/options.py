@@ -140,11 +140,11 @@ OPTIONS: tuple[Option, ...] = (
     Option("shadow_samples_per_voxel", "float", 2.0,
            "rate of the shadow march of single scattering (physical mode, albedo > 0, directional or point "
            "lights), capped at `samples_per_voxel`", lo=0.5, hi=64.0, traverse=True),
-    Option("env_samples", "integer", 4,
-           "directions per camera sample for the environment's single scattering (physical mode, albedo > 0, "
+    Option("env_samples", "integer", 1,
+           "directions per march sample for the environment's single scattering (physical mode, albedo > 0, "
            "a `constant` or `envmap` emitter): drawn from the phase function (and, for an `envmap`, as many "
            "from the emitter, combined by the balance heuristic), each with a shadow march; unbiased. "
-           "0 = the environment's scattered light is left out (default 4: the most precision per second "
+           "0 = the environment's scattered light is left out (default 1: the most precision per second "
            "measured, BENCHMARKS.md; at most 16: the kernel holds one shadow march per direction, use more "
            "spp beyond)", lo=0, hi=16),
     Option("opacity_correction", "boolean", True,

@@ -22,7 +22,7 @@ from rcq.errors import OptionError, SceneError
 from rcq.march.extent import medium_intervals, shape_is_grid_box
 from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march
-from rcq.march.scatter import Scattering, ShapeExit, env_directions, make_source, with_environment
+from rcq.march.scatter import Scattering, ShapeExit, env_draw, make_source, ray_seed, with_environment
 from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
@@ -209,16 +209,17 @@ class VolumeRenderer:
         return make_plan(grid, self.options, lights, view, scatter=self.scattering(scene), caches=self.caches)
 
     def _with_environment(self, plan: MarchPlan, scene, ray, sampler, active) -> MarchPlan:
-        """``plan`` with the environment's single scattering added to its source (directions drawn
-        here, once per ray, from ``sampler``; :mod:`rcq.march.scatter`), or ``plan`` as it is
-        where the scene has none (no environment, albedo 0, ``env_samples=0``, no sampler)."""
+        """``plan`` with the environment's single scattering added to its source (fresh directions
+        at every march sample from a seed per ray drawn here from ``sampler``; :mod:`rcq.march.scatter`),
+        or ``plan`` as it is where the scene has none (no environment, albedo 0, ``env_samples=0``,
+        no sampler)."""
         sc = self.scattering(scene) if plan.source is not None else None
         if sc is None or not sc.environment or sampler is None:
             return plan
         opts, grid = self.options, plan.grid
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
-        dirs = env_directions(scene.environment(), -ray.d, ray.o, sc.g, sampler, opts.env_samples, active)
-        source = with_environment(plan.source, grid, dirs, sc.albedo,
+        draw = env_draw(scene.environment(), sc.g, opts.env_samples, ray_seed(sampler, active), active)
+        source = with_environment(plan.source, grid, draw, sc.albedo,
                                   dr.opaque(mi.Float, grid.voxel_length / f_shadow), sc.exit)
         return dataclasses.replace(plan, source=source)
 

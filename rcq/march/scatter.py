@@ -28,8 +28,7 @@ transmittance estimate does (``src/python/python/ad/integrators/volpath.py``).
 
 **The environment's term** (``constant``, ``envmap``) is the integral over
 the sphere; it is estimated by Monte Carlo with ``env_samples`` = K
-directions per camera sample. Each ray draws its directions once, from the
-sampler Mitsuba passes to ``sample()``, before the march:
+directions at every march sample, each with its own shadow march:
 
 * from the phase function (:func:`sample_hg`, Mitsuba's ``src/phase/hg.cpp``
   convention), pdf :math:`p_p = p`;
@@ -40,15 +39,16 @@ sampler Mitsuba passes to ``sample()``, before the march:
   A ``constant`` environment is sampled from the phase function alone (its
   weight :math:`p\,L/p_p = L` is then exact; only visibility varies).
 
-Every march sample of the ray reuses the ray's directions, each with its own
-shadow march from that sample. The estimate at each point is unbiased for
-every point, so its integral along the ray is too (the directions are
-correlated along a ray, not biased); the directions depend only on
-:math:`\omega_i` = -d, which is the same all along the ray, and on the
-environment's direction distribution, which for an infinitely distant
-emitter does not depend on the point. This keeps every random number out of
-the recorded loop (no sampler state in the loop) and lets the float64 twin
-(:func:`rcq.march.march_ref.env_source_ref`) take the same directions.
+The random numbers come from the sampler Mitsuba passes to ``sample()``,
+which cannot be called inside the recorded march (its state would have to be
+loop state of a loop this module does not own): each ray draws a 64-bit
+seed from it before the march, and every march sample seeds a PCG32
+(:func:`point_rng`) with that seed as its stream and a hash of its own
+position's float bits as its state, so that every sample of the ray gets
+fresh directions (independent in practice, the same in a re-render with the
+same seed). :func:`with_environment` takes the drawing as a function of the
+point, so the float64 twin (:func:`rcq.march.scatter_ref.source_ref`) and
+its tests can hand both the same directions.
 """
 
 from __future__ import annotations
@@ -223,14 +223,36 @@ def is_constant_environment(env) -> bool:
     return env.class_name() == "ConstantBackgroundEmitter"
 
 
-def env_directions(env, wi, o, g: float, sampler, k: int, active):
-    r"""The environment's K directions per ray and their weights: ``[(w, weight), ...]``.
+def point_rng(seed, x):
+    """A PCG32 for each march sample: stream ``seed`` (``mi.UInt64``, one per ray, from the sampler),
+    state a hash of the float bits of the world point x (the sample's own, so every sample of a ray
+    differs)."""
+    bits = [dr.reinterpret_array(mi.UInt32, mi.Float(c)) for c in (x.x, x.y, x.z)]
+    h = bits[0] * 0x9E3779B1 ^ bits[1] * 0x85EBCA77 ^ bits[2] * 0xC2B2AE3D
+    h ^= h >> 16  # a murmur-style finalizer: nearby floats spread over all 32 bits
+    h *= 0x7FEB352D
+    h ^= h >> 15
+    h *= 0x846CA68B
+    h ^= h >> 16
+    return mi.PCG32(dr.width(h), mi.UInt64(h), seed)
+
+
+def ray_seed(sampler, active):
+    """A 64-bit seed per ray from Mitsuba's sampler (two of its numbers)."""
+    hi = mi.UInt64(mi.UInt32(dr.minimum(sampler.next_1d(active) * 4294967296.0, 4294967295.0)))
+    lo = mi.UInt64(mi.UInt32(dr.minimum(sampler.next_1d(active) * 4294967296.0, 4294967295.0)))
+    return (hi << 32) | lo
+
+
+def env_directions(env, wi, o, g: float, next_2d, k: int, active):
+    r"""The environment's K directions and their weights at points ``o``: ``[(w, weight), ...]``.
 
     ``weight`` (``mi.Color3f``) is :math:`p(\omega)L_{env}(\omega)/q(\omega)/K`, q the pdf of the
     strategy (or the sum of both pdfs with the balance heuristic, ``envmap``): the environment's
     single-scattering source at a point is albedo times the sum over directions of weight times
-    the shadow transmittance along w. ``o``: the rays' origins (the reference point of the
-    emitter's sampling, which for an environment fixes only ``ds.p``, not the direction).
+    the shadow transmittance along w. ``next_2d()``: uniform ``mi.Point2f`` in [0, 1)^2 (a
+    sampler's or :func:`point_rng`'s). ``o`` is the reference point of the emitter's sampling,
+    which for an environment fixes only ``ds.p``, not the direction.
     """
     width = dr.width(wi)
     wi = mi.Vector3f(wi)
@@ -253,7 +275,7 @@ def env_directions(env, wi, o, g: float, sampler, k: int, active):
 
     inv_k = 1.0 / k
     for _ in range(k):
-        w = sample_hg(wi, g, sampler.next_2d(active))
+        w = sample_hg(wi, g, next_2d())
         p = hg(dr.dot(wi, w), g)
         if both:
             q = p + env_pdf(w)
@@ -262,7 +284,7 @@ def env_directions(env, wi, o, g: float, sampler, k: int, active):
             weight = radiance(w)  # p L / p
         out.append((w, weight * inv_k))
         if both:
-            ds, _ = env.sample_direction(it, sampler.next_2d(active), active)
+            ds, _ = env.sample_direction(it, next_2d(), active)
             p = hg(dr.dot(wi, ds.d), g)
             q = p + ds.pdf
             weight = radiance(ds.d) * dr.select((ds.pdf > 0.0) & (q > 0.0), p / q, 0.0)
@@ -270,16 +292,27 @@ def env_directions(env, wi, o, g: float, sampler, k: int, active):
     return out
 
 
-def with_environment(source, grid: Grid, directions, albedo: float, dt, exit: ShapeExit | None = None):
-    """J(x, wi) of ``source`` plus the environment's in-scattered light along ``directions``
-    (from :func:`env_directions`), each with a shadow march from x."""
+def env_draw(env, g: float, k: int, seed, active):
+    """draw(x, wi): :func:`env_directions` at the march sample x with its own :func:`point_rng`."""
+
+    def draw(x, wi):
+        rng = point_rng(seed, x)
+        return env_directions(env, wi, x, g, lambda: mi.Point2f(rng.next_float32(), rng.next_float32()), k,
+                              active)
+
+    return draw
+
+
+def with_environment(source, grid: Grid, draw, albedo: float, dt, exit: ShapeExit | None = None):
+    """J(x, wi) of ``source`` plus the environment's in-scattered light along the directions
+    ``draw(x, wi)`` gives (:func:`env_draw`; a list of (w, weight)), each with a shadow march from x."""
     alb = dr.opaque(mi.Float, albedo)
     shadow = make_shadow(grid, dt, exit)
 
     def env_source(x, wi):
         J = source(x, wi)
         J_env = dr.zeros(mi.Color3f, dr.width(x))
-        for w, weight in directions:
+        for w, weight in draw(x, wi):
             J_env += weight * shadow(x, w, mi.Float(dr.inf))
         return J + J_env * alb
 

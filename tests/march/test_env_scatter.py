@@ -1,7 +1,7 @@
 """The environment's single scattering (``constant``, ``envmap``): sampling, twin, volpath.
 
 The source a march sample adds is :math:`\\varpi\\sum_k W_k T(x,\\omega_k)`
-with directions drawn once per ray (:mod:`rcq.march.scatter`). Checked here:
+with fresh directions at every march sample (:mod:`rcq.march.scatter`). Checked here:
 the HG draw against Mitsuba's own ``hg`` sampler; the weights' expectation
 against a quadrature of :math:`\\int p\\,L_{env}\\,d\\omega` (unbiasedness, no
 shadow); the kernel against its float64 twin given the same directions
@@ -97,7 +97,8 @@ def test_env_weights_are_unbiased(tmp_path, kind, g):
     n, k = 200_000, 2
     sampler = mi.load_dict({"type": "independent"})
     sampler.seed(7, n)
-    dirs = scatter.env_directions(env, _v(np.tile(wi, (n, 1))), mi.Point3f(0.0, 0.0, 0.0), g, sampler, k, True)
+    dirs = scatter.env_directions(env, _v(np.tile(wi, (n, 1))), mi.Point3f(0.0, 0.0, 0.0), g,
+                                  lambda: sampler.next_2d(True), k, True)
     assert len(dirs) == (k if kind == "constant" else 2 * k)  # the emitter strategy only for an envmap
     total = sum(_np(weight) for _, weight in dirs)
     est, se = total.mean(0), total.std(0) / np.sqrt(n)
@@ -105,6 +106,25 @@ def test_env_weights_are_unbiased(tmp_path, kind, g):
     assert np.all(np.abs(est - ref) < 4 * se + 2e-3 * ref), (est, ref, se)
     if kind == "constant":  # phase sampling of a constant sky: each weight is L / K exactly
         np.testing.assert_allclose(np.broadcast_to(total, (n, 3)), np.tile([0.2, 0.3, 0.4], (n, 1)), rtol=1e-5)
+
+
+def test_point_rng_gives_every_sample_fresh_uniform_numbers():
+    # One ray's samples (points a voxel apart, and a float32 ulp apart: ties of nearly equal
+    # positions) under one seed: uniform, uncorrelated from one sample to the next, and another
+    # seed gives other numbers at the same points.
+    from scipy import stats
+
+    n = 20000
+    t = np.arange(n, dtype=np.float32) * np.float32(1e-3)
+    t[1] = np.nextafter(t[0], np.float32(1))  # one ulp from the first
+    x = mi.Point3f(mi.Float(0.1 + 0.3 * t), mi.Float(-0.2 + 0.5 * t), mi.Float(0.4 - 0.2 * t))
+    seed = mi.UInt64(0x1234567890ABCDEF)
+    u = np.array(scatter.point_rng(seed, x).next_float32(), np.float64)
+    u2 = np.array(scatter.point_rng(mi.UInt64(0x1234567890ABCDEE), x).next_float32(), np.float64)
+    assert stats.kstest(u, "uniform").pvalue > 1e-4
+    assert abs(np.corrcoef(u[:-1], u[1:])[0, 1]) < 0.03  # 4 standard errors of n = 20000
+    assert abs(np.corrcoef(u, u2)[0, 1]) < 0.03
+    assert u[0] != u[1] and np.mean(u == u2) < 1e-3
 
 
 def _sphere_scene(rng):
@@ -130,8 +150,8 @@ def test_source_matches_twin(rng, exit):
     dt = grid.voxel_length / 8
     ex = None if exit == "grid box" else scatter.ShapeExit(sc, grid.shape, grid.medium)
     src = scatter.make_source(grid, lights, 0.7, 0.4, mi.Float(dt), exit=ex)
-    src = scatter.with_environment(src, grid, [(_v(w), mi.Color3f(*np.asarray(c, np.float32).T)) for w, c in dirs],
-                                   0.7, mi.Float(dt), ex)
+    given = [(_v(w), mi.Color3f(*np.asarray(c, np.float32).T)) for w, c in dirs]
+    src = scatter.with_environment(src, grid, lambda x, wi: given, 0.7, mi.Float(dt), ex)
     ours = _np(src(mi.Point3f(*x.T.astype(np.float32)), _v(wi)))
     ref = source_ref(grid, x, wi, 0.7, 0.4, dt, lights, dirs, sphere=None if ex is None else ((0, 0, 0), 0.8))
     # float32 positions and segment ends against float64: a segment count may differ by one at
@@ -153,9 +173,10 @@ def test_march_with_environment_matches_twin(rng):
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     dirs = [(_unit(rng, n), rng.uniform(0, 1, (n, 3))) for _ in range(2)]
     dt = grid.voxel_length / 2
+    given = [(_v(w), mi.Color3f(*np.asarray(c, np.float32).T)) for w, c in dirs]
+    # the same directions at every sample of a ray, so that the twin can be handed them
     src = scatter.with_environment(scatter.make_source(grid, (), 0.8, 0.0, mi.Float(dt)), grid,
-                                   [(_v(w), mi.Color3f(*np.asarray(c, np.float32).T)) for w, c in dirs],
-                                   0.8, mi.Float(dt))
+                                   lambda x, wi: given, 0.8, mi.Float(dt))
     comp = composite.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination, True)
     C, T, _ = march(MarchPlan(grid, opts, comp, source=src), mi.Point3f(*o.T.astype(np.float32)), _v(d),
                     mi.Float(np.inf), True)
@@ -204,9 +225,9 @@ def test_scenes_without_environment_scattering_build_no_env_work(monkeypatch):
     # No environment, or albedo 0, or env_samples=0: the directions are never drawn, so the
     # kernel traces no environment term (and the sampler is not asked for them).
     def refuse(*a, **k):
-        raise AssertionError("env_directions called")
+        raise AssertionError("env_draw called")
 
-    monkeypatch.setattr(rcq.renderer, "env_directions", refuse)
+    monkeypatch.setattr(rcq.renderer, "env_draw", refuse)
     for kw, k in [({"env": None}, 1), ({"albedo": 0.0}, 1), ({}, 0)]:
         s = mi.load_dict(scene({"type": "raycast", "env_samples": k}, res=4, **kw))
         with pytest.warns(UserWarning) if k == 0 else _nowarn():
