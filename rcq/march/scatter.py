@@ -24,7 +24,8 @@ shape is the grid's own box (:func:`rcq.march.extent.shape_is_grid_box`)
 the box test suffices (:func:`shadow_transmittance`); otherwise
 :func:`shape_shadow_transmittance` walks the shadow ray through the scene
 with ``scene.ray_intersect`` and Mitsuba's ``spawn_ray``, as volpath's
-transmittance estimate does (``src/python/python/ad/integrators/volpath.py``).
+transmittance estimate does (``src/integrators/volpath.cpp``, ``sample_emitter``: each
+surface hit continues with ``si.spawn_ray(ray.d)``).
 
 **The environment's term** (``constant``, ``envmap``) is the integral over
 the sphere; it is estimated by Monte Carlo with ``env_samples`` = K
