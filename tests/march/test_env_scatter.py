@@ -240,3 +240,17 @@ class _nowarn:
 
     def __exit__(self, *a):
         return False
+
+
+def test_environment_scattering_is_reproducible_and_zero_for_a_black_sky():
+    # The same seed gives the same image (the per-sample streams come from the sampler's seed);
+    # another seed another one; a sky of radiance 0 adds exactly nothing to the delta light's image.
+    s = mi.load_dict(scene({"type": "raycast"}, res=8))
+    a, b, c = (np.array(mi.render(s, spp=2, seed=k)) for k in (5, 5, 6))
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    black = mi.load_dict(scene({"type": "raycast", "jitter": False}, res=8, env=("constant", 0.0)))
+    with pytest.warns(UserWarning, match="env_samples=0"):
+        off = mi.load_dict(scene({"type": "raycast", "jitter": False, "env_samples": 0}, res=8,
+                                 env=("constant", 0.0)))
+        ref = np.array(mi.render(off, spp=1, seed=0))
+    np.testing.assert_array_equal(np.array(mi.render(black, spp=1, seed=0)), ref)
