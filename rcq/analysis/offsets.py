@@ -41,8 +41,10 @@ an oblique orthographic view of a heterogeneous grid -6.7e-4 (predicted
 +1.3e-4), an oblique perspective view +8.5e-5 (+9.6e-5); an axis-aligned
 orthographic view of a constant grid +1.5e-3 against the exact
 transmittance (every exit parallel to its entry). At S = 1 the predicted
-bias of these views is 4e-7 to 1.3e-5. At S = 0.001 the offset (9e-5) is
-a twentieth of the cube and volpath saw no medium at all there.
+bias of these views is 4e-7 to 1.3e-5; measured at S = 1 on the oblique
+perspective view (volpath 16 × 32768 spp, raycast 16 × 8192): -3.5e-5 ±
+4.5e-5, no residual resolved. At S = 0.001 the offset (9e-5) is a
+twentieth of the cube and volpath saw no medium at all there.
 
 :func:`predicted_offset_bias` traces the pixel centres' rays through the
 scene as volpath walks them and sums :math:`\Delta\tau` (computed, not
