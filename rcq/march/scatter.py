@@ -90,8 +90,12 @@ class Scattering:
 
 
 @dr.syntax
-def shadow_transmittance(grid: Grid, x, w, t_max, dt, M):
-    """exp(-scale * sum sigma * len) from world points x along unit w, up to t_max (``M``: world -> unit cube)."""
+def shadow_transmittance(grid: Grid, x, w, t_max, dt, M, weight=None):
+    """exp(-scale * sum sigma * len) from world points x along unit w, up to t_max (``M``: world -> unit cube).
+
+    ``weight`` (``mi.Float``): reverse mode (rcq.march.adjoint): each shadow segment's optical depth is
+    recomputed attached and ``weight * tau_k`` back-propagated (the adjoint of T_l = exp(-sum tau_k) for a
+    loss whose derivative in T_l is ``-weight / T_l``)."""
     a = M @ mi.Point3f(x)
     b = M @ mi.Vector3f(w)
     hit, t_near, t_far = unit_box_interval(a, b)
@@ -101,18 +105,25 @@ def shadow_transmittance(grid: Grid, x, w, t_max, dt, M):
     n = dr.select(live, segments.count(t0, t1, dt), 0.0)
     tau = mi.Float(0.0)
     j = mi.Float(0.0)
-    sigma_scale = dr.opaque(mi.Float, grid.scale)
+    sigma_scale = dr.opaque(mi.Float, grid.scale) if grid.scale_ad is None else grid.scale_ad
     lookup = grid.lookup
     while dr.hint(live, label="rcq_shadow_march"):
         s, e = segments.bounds(j, t0, t1, dt, n)
-        tau += dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+        if weight is None:
+            tau += dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+        else:
+            with dr.resume_grad():
+                tau_k = dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+                if dr.grad_enabled(tau_k):
+                    dr.backward_from(weight * tau_k)
+            tau += dr.detach(tau_k)
         j += 1.0
         live &= j < n
     return dr.exp(-tau)
 
 
 @dr.syntax
-def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M):
+def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M, weight=None):
     """As :func:`shadow_transmittance`, the medium being inside ``exit.shape`` and its box.
 
     The ray starts inside the shape (x is a point of the medium) and is
@@ -120,7 +131,8 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M):
     (Mitsuba's offsets); a hit on the shape with :math:`d\\cdot n < 0` enters
     it, any other hit on it leaves it; other shapes are crossed. Each piece
     inside is clipped to the medium's box (``intersect_aabb``) and to
-    ``t_max`` and marched at the step ``dt``.
+    ``t_max`` and marched at the step ``dt``. ``weight``: reverse mode, as
+    for :func:`shadow_transmittance`.
     """
     a = M @ mi.Point3f(x)
     b = M @ mi.Vector3f(w)
@@ -130,7 +142,7 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M):
     hi = dr.minimum(box_out, t_max)
     shape_ptr = mi.ShapePtr(exit.shape)
     scene = exit.scene
-    sigma_scale = dr.opaque(mi.Float, grid.scale)
+    sigma_scale = dr.opaque(mi.Float, grid.scale) if grid.scale_ad is None else grid.scale_ad
     lookup = grid.lookup
     tau = mi.Float(0.0)
     t_acc = mi.Float(0.0)
@@ -152,7 +164,14 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M):
         j = mi.Float(0.0)
         while dr.hint(piece, label="rcq_shadow_piece"):
             s, e = segments.bounds(j, p0, p1, dt, n)
-            tau += dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+            if weight is None:
+                tau += dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+            else:
+                with dr.resume_grad():
+                    tau_k = dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+                    if dr.grad_enabled(tau_k):
+                        dr.backward_from(weight * tau_k)
+                tau += dr.detach(tau_k)
             j += 1.0
             piece &= j < n
         start = dr.select(entering & ~inside, t_hit, start)
@@ -164,11 +183,12 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M):
 
 
 def make_shadow(grid: Grid, dt, exit: ShapeExit | None = None):
-    """T(x, w, t_max): the shadow march for the grid's box (``exit`` None) or through the medium's shape."""
+    """T(x, w, t_max, weight=None): the shadow march for the grid's box (``exit`` None) or through the
+    medium's shape (``weight``: reverse mode, see :func:`shadow_transmittance`)."""
     M = mi.Transform4f(grid.to_local.astype(np.float32).tolist())
     if exit is None:
-        return lambda x, w, t_max: shadow_transmittance(grid, x, w, t_max, dt, M)
-    return lambda x, w, t_max: shape_shadow_transmittance(grid, exit, x, w, t_max, dt, M)
+        return lambda x, w, t_max, weight=None: shadow_transmittance(grid, x, w, t_max, dt, M, weight)
+    return lambda x, w, t_max, weight=None: shape_shadow_transmittance(grid, exit, x, w, t_max, dt, M, weight)
 
 
 def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit | None = None):
@@ -189,6 +209,18 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit
             J += hg(dr.dot(wi, L), g) * T_l * E
         return J * alb
 
+    def backward(x, wi, w_c):
+        """Reverse mode: back-propagate ``w_c . J(x, wi)`` through the shadow marches (J detached).
+
+        d(w_c . J)/d tau_k = -(w_c . alb p E_l) T_l for every segment k of light l's shadow ray."""
+        for light in lights:
+            L, E = light.at(x)
+            t_max = dr.norm(mi.Point3f(*light.vector) - x) if light.kind == "point" else mi.Float(dr.inf)
+            T_l = shadow(x, L, t_max)
+            coef = -dr.sum(w_c * (hg(dr.dot(wi, L), g) * E * alb)) * T_l
+            shadow(x, L, t_max, weight=coef)
+
+    source.backward = backward
     return source
 
 
@@ -317,4 +349,14 @@ def with_environment(source, grid: Grid, draw, albedo: float, dt, exit: ShapeExi
             J_env += weight * shadow(x, w, mi.Float(dr.inf))
         return J + J_env * alb
 
+    def backward(x, wi, w_c):
+        """Reverse mode: ``source``'s, then the environment's shadow marches along the same directions
+        (``draw`` is deterministic in x and the ray's seed): d(w_c . J)/d tau_k = -(w_c . alb W) T."""
+        if hasattr(source, "backward"):
+            source.backward(x, wi, w_c)
+        for w, weight in draw(x, wi):
+            T = shadow(x, w, mi.Float(dr.inf))
+            shadow(x, w, mi.Float(dr.inf), weight=-dr.sum(w_c * weight * alb) * T)
+
+    env_source.backward = backward
     return env_source
