@@ -254,3 +254,60 @@ def test_environment_scattering_is_reproducible_and_zero_for_a_black_sky():
                                  env=("constant", 0.0)))
         ref = np.array(mi.render(off, spp=1, seed=0))
     np.testing.assert_array_equal(np.array(mi.render(black, spp=1, seed=0)), ref)
+
+
+@pytest.mark.parametrize("shape", ["cube", "sphere"])
+def test_environment_scattering_gradient_reverse_agrees_with_forward(rng, shape):
+    # The environment's term in reverse mode (the replay walks each direction's shadow march again,
+    # the directions drawn again from the sampler's clone) against forward-mode AD through mi.render
+    # (no shared gradient code), along a random direction: <w, J v> = <J^T w, v>.
+    data = np.random.default_rng(3).uniform(0.2, 1.0, (5, 6, 4)).astype(np.float32)
+
+    def make():
+        d = scene({"type": "raycast", "samples_per_voxel": 2.0, "termination": 0.0}, res=6, shape=shape,
+                  directional=False, scale=2.0, g=0.3)
+        d["medium_shape"]["interior"]["sigma_t"] = {
+            "type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+            "to_world": d["medium_shape"]["interior"]["sigma_t"]["to_world"]}
+        s = mi.load_dict(d)
+        p = mi.traverse(s)
+        return s, p, next(k for k in p.keys() if k.endswith("sigma_t.data"))
+
+    s, params, key = make()
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(s, params=params, spp=2, seed=4)
+    assert float(np.array(img).mean()) > 0.01
+    w = rng.uniform(0, 1, img.shape).astype(np.float32)
+    dr.backward(dr.sum(img * mi.TensorXf(w)))
+    g = np.array(dr.grad(params[key]), dtype=np.float64)
+    s, params, key = make()
+    v = rng.normal(size=g.shape).astype(np.float32)
+    dr.enable_grad(params[key])
+    params.update()
+    dr.set_grad(params[key], mi.TensorXf(v))
+    img = mi.render(s, params=params, spp=2, seed=4)
+    dr.forward_to(img)
+    fwd = float(np.sum(np.array(dr.grad(img), dtype=np.float64) * w))
+    rev = float(np.sum(g * v))
+    print(f"{shape}: forward {fwd:.7g} reverse {rev:.7g}")
+    assert abs(fwd - rev) < 1e-4 * np.sum(np.abs(g * v))
+    # Deliberately wrong: the environment's shadow marches left out of the replay.
+    original = rcq.renderer.with_environment
+
+    def without_env_adjoint(*a, **k):
+        src = original(*a, **k)
+        src.backward = lambda *b: None
+        return src
+
+    try:
+        rcq.renderer.with_environment = without_env_adjoint
+        s, params, key = make()
+        dr.enable_grad(params[key])
+        params.update()
+        img = mi.render(s, params=params, spp=2, seed=4)
+        dr.backward(dr.sum(img * mi.TensorXf(w)))
+        wrong = float(np.sum(np.array(dr.grad(params[key]), dtype=np.float64) * v))
+    finally:
+        rcq.renderer.with_environment = original
+    assert abs(wrong - fwd) > 1e-2 * abs(fwd), (wrong, fwd)
