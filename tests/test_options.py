@@ -42,6 +42,7 @@ CHANGED = {
     "data_format": ("float16", {}),
     "jitter": (True, {}),
     "shadow_samples_per_voxel": (1.0, {}),
+    "env_samples": (2, {}),
     "opacity_correction": (False, {}),
     "opacity_aov": (True, {}),
     "volume_tf": ('{"right": {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}}', {}),
