@@ -15,9 +15,11 @@ compensated tail (2 eps relative, rcq.march.adjoint): a few 1e-6 of the
 largest entry. Central differences with step h err by
 :math:`h^2 f'''/6` (1e-10 for h = 1e-5 on these smooth losses) plus the
 float64 rounding of the loss over 2h (1e-16 * |L| / 1e-5 = 1e-11 * |L|); the
-loss is piecewise smooth (trilinear cells, TF control points, max(v, 0)), so
-a sample whose value lies within h of a kink moves the difference by up to
-its share: rare at h = 1e-5. The measured errors are printed by ``-s``; the
+loss is piecewise smooth (TF control points, max(0, n.L), the normal's turn
+to the viewer, early termination, max(v, 0)), and a stencil that straddles a
+kink measures neither side's slope (0.036 of max|fd| was seen, seed
+1495856069): the rays are drawn clear of every kink by a stated margin
+(:func:`_kink_free`), so the bound holds for every seed. The measured errors are printed by ``-s``; the
 worst seen was 4e-6 of max|fd|, 50 times below TOL, and a replay without the
 colour still to come (``drop_rest``) errs by more than 0.1 (detected).
 """
@@ -30,7 +32,12 @@ import numpy as np
 import pytest
 
 from rcq.errors import OptionError
-from rcq.march.march_ref import march_ref
+from rcq.march import segments
+from rcq.march.intervals import unit_box_interval_ref
+from rcq.march.march_ref import goss_or_trilinear_ref, march_ref
+from rcq.volume.classify import classify_voxels_ref
+from rcq.volume.gradient import gradient_ref
+from rcq.volume.grid import lookup_ref
 from tests.conftest import grid_scene
 
 ENV = np.array([0.5, 0.7, 1.0])
@@ -123,6 +130,97 @@ def _fd(scene, kind, o, d, dL, h=1e-5):
                     np.array([getattr(opts, kind)]), h)
 
 
+# -- rays clear of the loss's kinks ---------------------------------------------------------------------------
+# The twin's loss is piecewise smooth in the parameters: it has a kink where a sample's value crosses a TF
+# control point (np.interp), where a shaded sample's n.L crosses 0 (max(0, n.L)), a jump where its n.V
+# crosses 0 (the normal turned towards the viewer) and where a ray's accumulated depth crosses the early
+# termination's -log(termination) (one segment more or fewer). A central difference whose stencil (x +- h
+# in one entry) straddles one of these measures a mix of the two sides' slopes (seed 1495856069, phong, data
+# (2, 4, 1): a sample at v = 0.7000014, 1.4e-6 from the control point 0.7, errs by 0.12 at h = 1e-5 and by
+# 4e-5 at h = 1e-6). So the rays are drawn until every sample is clear of every kink by MARGIN = 10 times
+# the most its quantity moves over the stencil (a bound over all entries, below), plus the float32 kernel's
+# own deviation from the twin (so both sit on the same side): the loss is then smooth over every stencil.
+#   value v = sum_k w_k d_k (trilinear weights, sum 1): moves by <= h; float32 deviation <= 1e-6.
+#   normal n = g / |g|, g = A^T du, du_k = (v(u + e_k) - v(u - e_k)) N_k / 2: |dg/dd_j| <= |A|_2 |N| / 2, so
+#     n.L and n.V move by <= h |A|_2 |N| / (2 |g|); float32 deviation of n <= 1e-5 / |g| (differences of
+#     lookups of data <= 1 at 6e-8 each, times N_k <= 6, times |A| <= 1, with room).
+#   accumulated depth tau_acc = sum_j tau_j, tau_j = -log(1 - alpha_j) len_j / voxel_length: d tau_j /
+#     d alpha_j = len_j / (voxel_length (1 - alpha_j)) and d alpha_j / d(entry) <= max(1, steepest opacity
+#     slope of the TF) (an opacity control point's hat weight <= 1; a data entry through the TF's slope);
+#     physical mode: d tau_j / d d_k <= scale len_j. float32 deviation: 1e-4 of tau_stop (compensated sum).
+MARGIN = 10.0
+
+
+def _kink_free(scene, o, d, h):
+    """Whether each ray's samples are clear of the twin loss's kinks for steps up to h (see above)."""
+    R = scene.integrator().renderer
+    grid, opts = R.grid(scene), R.options
+    lights, view = R._lights_and_view(scene)
+    data = grid.stored_data().astype(np.float64)
+    M = np.asarray(grid.to_local, dtype=np.float64)
+    a, b = o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T
+    hit, t_near, t_far = unit_box_interval_ref(a, b)
+    t0, t1 = np.maximum(t_near, 0.0), t_far
+    active = hit & (t1 > t0)
+    dt = grid.voxel_length / opts.samples_per_voxel
+    n = np.where(active, segments.count(np.where(active, t0, 0.0), np.where(active, t1, 0.0), dt,
+                                        xp=segments.NUMPY), 0).astype(np.int64)
+    Z, Y, X = data.shape
+    dg = np.linalg.norm(M[:3, :3], 2) * np.linalg.norm([X, Y, Z]) / 2  # bound on |dg / d(entry)|
+    tau_stop = -np.log(opts.termination) if opts.termination > 0 else np.inf
+    rgba = classify_voxels_ref(grid, opts, lights, view) if opts.tf is not None and opts.order == "pre" else None
+    if opts.tf is not None:
+        pts = opts.tf.points
+        slope = max(1.0, np.max(np.abs(np.diff(pts[:, 4]) / np.diff(pts[:, 0]))))
+    ok = np.ones(len(o), bool)
+    tau_acc, s_acc = np.zeros(len(o)), np.zeros(len(o))
+    live = n > 0
+    for i in range(int(n.max(initial=0))):
+        s, e = segments.bounds(float(i), t0, t1, dt, n, xp=segments.NUMPY)
+        length = e - s
+        p = a + b * (0.5 * (s + e))[:, None]
+        v = lookup_ref(data, p, grid.wrap, grid.filter)
+        if opts.tf is None:
+            ok &= ~live | (np.abs(v) > MARGIN * h + 1e-6)
+            tau = np.maximum(v, 0.0) * grid.scale * length
+            sens = max(grid.scale, 1.0) * length  # in a data entry (<= scale) or in scale (v <= 1)
+        else:
+            if rgba is None:
+                ok &= ~live | (np.min(np.abs(v[:, None] - pts[None, :, 0]), axis=1) > MARGIN * h + 1e-6)
+                alpha = opts.tf.eval_ref(v)[1]
+                if opts.shading == "phong":
+                    g = gradient_ref(data, p, M[:3, :3], grid.wrap, grid.filter)
+                    gn = np.linalg.norm(g, axis=-1)
+                    nrm = g / np.maximum(gn, 1e-30)[:, None]
+                    x = o + d * (0.5 * (s + e))[:, None]
+                    dots = [np.sum(nrm * -d, axis=-1)] + [np.sum(nrm * light.at_ref(x)[0], axis=-1)
+                                                          for light in lights]
+                    far = (MARGIN * h * dg + 1e-5) / np.maximum(gn, 1e-30)
+                    ok &= ~live | np.all(np.abs(np.stack(dots)) > far, axis=0)
+            else:
+                alpha = goss_or_trilinear_ref(rgba, p, opts.interpolation, grid.wrap, grid.filter)[1]
+            with np.errstate(divide="ignore"):
+                tau = -np.log1p(-alpha) * length / grid.voxel_length
+            sens = slope * length / (grid.voxel_length * (1.0 - alpha))
+        tau_acc = tau_acc + np.where(live, tau, 0.0)
+        s_acc = s_acc + np.where(live, sens, 0.0)
+        if np.isfinite(tau_stop):
+            ok &= ~live | (np.abs(tau_acc - tau_stop) > MARGIN * h * s_acc + 1e-4 * tau_stop)
+        live = live & (i + 1 < n) & (tau_acc < tau_stop)
+    return ok
+
+
+def _clear_rays(rng, scene, h, n=48):
+    """Random rays (as :func:`_rays`), those whose samples come near a kink of the loss drawn again."""
+    o, d = _rays(rng, n)
+    for _ in range(50):
+        bad = ~_kink_free(scene, o, d, h)
+        if not bad.any():
+            return o, d
+        o[bad], d[bad] = _rays(rng, int(bad.sum()))
+    raise AssertionError("no rays clear of the loss's kinks in 50 draws")
+
+
 KEYS = {"data": "cube.interior_medium.sigma_t.data"}
 
 CASES = [
@@ -148,7 +246,7 @@ def _id(case):
 @pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
 def test_reverse_matches_central_differences_of_the_twin(rng, case):
     integrator, light, kinds = case
-    o, d = _rays(rng)
+    o, d = _clear_rays(rng, _scene(np.random.default_rng(3), integrator, light=light)[0], h=1e-5)
     dL = rng.uniform(0, 1, (o.shape[0], 3))
     for kind in kinds:
         scene, _ = _scene(np.random.default_rng(3), integrator, light=light)
@@ -160,6 +258,21 @@ def test_reverse_matches_central_differences_of_the_twin(rng, case):
         print(f"{_id(case)} {kind}: max|g - fd| / max|fd| = {err:.2e} (max|fd| {np.abs(fd).max():.3g})")
         assert np.abs(fd).max() > 1e-3, f"{kind}: no gradient to compare"
         assert err < TOL, kind
+
+
+def test_the_kink_guard_rejects_a_sample_at_a_tf_control_point():
+    """The case that made the comparison above fail before the guard (RCQ_SEED=1495856069, shading=phong,
+    data (2, 4, 1): 3.6e-2 of max|fd| at h = 1e-5, 1.4e-5 at h = 1e-6, the adjoint's entry the same):
+    ray 6's first sample has v = 0.7000014, 1.4e-6 from PTS's control point 0.7, inside the stencil of
+    h = 1e-5. The guard rejects that ray and keeps most others; with a step 1e5 times smaller the sample
+    is clear by more than the margin again."""
+    integrator, light, _ = CASES[2]
+    scene, _ = _scene(np.random.default_rng(3), integrator, light=light)
+    o, d = _rays(np.random.default_rng(1495856069))
+    ok = _kink_free(scene, o, d, 1e-5)
+    assert not ok[6]
+    assert ok.sum() >= 40, ok.sum()
+    assert _kink_free(scene, o[6:7], d[6:7], 1e-11)[0]
 
 
 def test_the_colour_to_come_is_needed(rng):
@@ -210,38 +323,65 @@ OPAQUE = 1.0 - 2.0**-23
 
 @pytest.mark.parametrize("alpha, f", [(OPAQUE, 1.0), (1e-9, 2.0)], ids=["near-opaque", "fog"])
 def test_every_entry_is_accurate_on_near_opaque_and_fog_thin_rays(rng, alpha, f):
-    """Each gradient entry, not only the largest, within 1e-3 of its own central difference (the adjoint
-    divides by nothing; see rcq.march.adjoint); the data's entries within TOL of the largest.
+    """Each gradient entry, not only the largest, within 1e-3 of its own finite difference, up to that
+    difference's own error bound (the adjoint divides by nothing; see rcq.march.adjoint); the data's
+    entries within TOL of the largest.
 
     A derivative in alpha passes through 1/(1 - alpha) = 8.4e6, exact in float32 where 1 - alpha is (AD of
     neg_log1m's log(1 - a)). An opacity entry is a sum over segments of (T_{i+1} c_i - R_i) ... whose
     terms cancel where neighbouring colours are alike (R_i is about T_{i+1} c_{i+1} behind a near-opaque
-    segment): the float32 inputs' rounding (6e-8) grows by that cancellation, not by the opacity; the worst
-    seen over 8 seeds was 2e-4. Central differences: h = 1e-10 in alpha (truncation (h / (1 - alpha))^2
-    = 7e-7 relatively, rounding 1e-16 / h = 1e-6), 0.05 in the colours (the loss is linear in them)."""
+    segment): the float32 inputs' rounding (6e-8) grows by that cancellation, not by the opacity.
+
+    The reference's error. Each evaluation of the twin's loss L (a sum of non-negative terms: dL, C, T,
+    L_env >= 0) is rounded by at most E = 8 eps |L| (eps = 2^-53; measured: 1.1 eps |L| rms, 3.3 eps |L|
+    at most over 41 evaluations, seed 3286920659), so a central difference with step h errs by E / h
+    from rounding, whatever the entry's size. With an environment the near-opaque loss is |L| = 29 while
+    the opacity entry of the control point at 0 (few samples near 0) can be 5.6e-4: at h = 1e-10 the
+    rounding alone is 2.6e-4, half the entry (seed 3286920659 measured a 1.6e-2 relative error that moves
+    with h: 5.58e-4, 5.68e-4, 5.33e-4 at h = 1e-9, 1e-10, 1e-11, the adjoint's 5.595e-4 fixed), so a
+    bound of 1e-3 relative per entry is not what that difference can check. A larger step is limited by
+    truncation at the scale 1 - alpha = 1.2e-7 (the loss goes as log(1 - alpha)). So near-opaque
+    opacities take Richardson's extrapolation (4 D(h/2) - D(h)) / 3 of central differences D at
+    h = 8e-9: truncation -h^4 f^(5) / 480, with f^(5) / f' about 4! / (1 - alpha)^4, i.e.
+    0.05 (h / (1 - alpha))^4 = 1e-6 relatively; rounding (4 * 2E / h + E / h) / 3 = 3 E / h = 1e-5
+    absolutely. The fog's opacities (alpha = 1e-9, no environment: |L| is its emission, 1e-8) keep the
+    central difference at h = 1e-10 (truncation (h / (1 - alpha))^2, nothing; rounding E / h = 2e-13,
+    the smallest entries are 1e-11). The colours: h = 0.05 (the loss is linear in them: no truncation),
+    rounding E / h. Each entry must be within 1e-3 |fd| + (that rounding bound)."""
     pts = f"0 0.2 0.5 0.9 {alpha!r}; 0.5 0.6 0.3 0.1 {alpha!r}; 1 0.9 0.6 0.3 {alpha!r}"
     integrator = {"tf": "linear", "tf_points": pts, "samples_per_voxel": f, "termination": 0.0}
-    o, d = _rays(rng)
+    # The loss is linear in the colours (no truncation error: a large step), smooth in alpha and data.
+    # Without an environment the fog's loss is its emission alone, 1e-9 of the one with it: differences of
+    # the twin's loss then keep their digits.
+    env = alpha == OPAQUE
+    o, d = _clear_rays(rng, _scene(np.random.default_rng(3), integrator, env=env)[0], h=1e-5)
     dL = rng.uniform(0, 1, (o.shape[0], 3))
     if alpha == OPAQUE:
         R = _scene(np.random.default_rng(3), integrator)[0].integrator().renderer
         scene = _scene(np.random.default_rng(3), integrator)[0]
         _, T = march_ref(scene.integrator().renderer.grid(scene), R.options, o, d)
         assert T.min() < 1e-30  # the hard case is there: float64 T down to 1e-60, below float32's range
-    # The loss is linear in the colours (no truncation error: a large step), smooth in alpha and data.
-    # Without an environment the fog's loss is its emission alone, 1e-9 of the one with it: differences of
-    # the twin's loss then keep their digits.
-    env = alpha == OPAQUE
-    for kind, h in (("tf_points_alpha", 1e-10), ("tf_points_color", 0.05),
+    for kind, h in (("tf_points_alpha", 8e-9 if alpha == OPAQUE else 1e-10), ("tf_points_color", 0.05),
                     ("data", 1e-5)):
         scene, _ = _scene(np.random.default_rng(3), integrator, env=env)
         g = _reverse(scene, KEYS.get(kind, f"integrator.{kind}"), o, d, dL)
-        fd = _fd(scene, kind, o, d, dL, h=h)
+        E = 8 * 2.0**-53 * abs(_twin_loss(scene, o, d, dL))
+        if kind == "tf_points_alpha" and alpha == OPAQUE:
+            fd = (4 * _fd(scene, kind, o, d, dL, h=h / 2) - _fd(scene, kind, o, d, dL, h=h)) / 3
+            rounding = 3 * E / h
+        else:
+            fd = _fd(scene, kind, o, d, dL, h=h)
+            rounding = E / h
         g = g.reshape(fd.shape)
-        big = np.abs(fd) > 1e-6 * np.abs(fd).max()
-        rel = np.abs(g - fd)[big] / np.abs(fd)[big]
-        print(f"alpha={alpha:.3g} {kind}: max relative error per entry {rel.max():.2e}")
-        assert rel.max() < 1e-3 if kind != "data" else np.abs(g - fd).max() < TOL * np.abs(fd).max(), kind
+        err = np.abs(g - fd)
+        resolved = np.abs(fd) > 1e3 * rounding  # entries the difference resolves to 1e-3
+        print(f"alpha={alpha:.3g} {kind}: max relative error per resolved entry "
+              f"{np.max(err[resolved] / np.abs(fd[resolved]), initial=0.0):.2e}, "
+              f"max error / bound {np.max(err / (1e-3 * np.abs(fd) + rounding)):.2e}")
+        if kind == "data":
+            assert err.max() < TOL * np.abs(fd).max(), kind
+        else:
+            assert np.all(err <= 1e-3 * np.abs(fd) + rounding), (kind, err, fd, rounding)
 
 
 MODES = [
