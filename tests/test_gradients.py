@@ -307,7 +307,7 @@ def test_the_scale_derivative_is_the_data_derivative_weighed_by_the_data(rng):
     dL/dscale = sum_v data_v dL/ddata_v / scale: checked against central differences of the twin in scale."""
     scene, _ = _scene(np.random.default_rng(3), {})
     assert isinstance(mi.traverse(scene)["cube.interior_medium.scale"], float)
-    o, d = _rays(rng)
+    o, d = _clear_rays(rng, _scene(np.random.default_rng(3), {})[0], h=1e-5)  # early termination's jump
     dL = rng.uniform(0, 1, (o.shape[0], 3))
     g = _reverse(scene, KEYS["data"], o, d, dL)
     data = scene.integrator().renderer.grid(scene).data
