@@ -70,6 +70,18 @@ def _lookup_loop(lookup, o, d, steps: int, dt: float, nearest: bool):
     return acc
 
 
+@dr.syntax
+def _lookup_fn_loop(fn, o, d, steps: int, dt: float):
+    """The lookup-only loop for any ``fn(p) -> [v]`` (benchmarks/packing.py's layouts)."""
+    acc = dr.zeros(mi.Float, dr.width(o))
+    i = mi.UInt32(0)
+    while i < steps:
+        p = o + d * ((mi.Float(i) + 0.5) * dt)
+        acc += fn(p)[0]
+        i += 1
+    return acc
+
+
 class _Nearest:
     """One gather per sample from rcq's padded layout: the floor of any march."""
 

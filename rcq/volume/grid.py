@@ -46,6 +46,9 @@ class Grid:
     _stored: dict = field(default_factory=dict, repr=False)
     #: per-block (min, max) of the data, by block size (rcq.march.skip)
     block_bounds: dict = field(default_factory=dict, repr=False)
+    #: store neighbours packed (:class:`rcq.volume.packed.PackedLookup`: the same values, fewer
+    #: gathers, more memory); False: :class:`rcq.volume.lookup.DataLookup`, e.g. to differentiate
+    packed: bool = True
 
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -76,6 +79,7 @@ class Grid:
         """Store the data for the kernel's lookup (:class:`rcq.volume.lookup.DataLookup`):
         ``float32`` (exact), ``float16`` (half the memory) or ``uint8`` (a quarter)."""
         from rcq.volume.lookup import PAD, DataLookup
+        from rcq.volume.packed import PackedLookup
 
         self.lookup = None  # free the old storage before the new one is made
 
@@ -86,7 +90,8 @@ class Grid:
             self.data = padded[PAD:-PAD, PAD:-PAD, PAD:-PAD]
 
         try:
-            self.lookup = DataLookup(self.data, data_format, adopt=adopt, wrap=self.wrap)
+            kind = PackedLookup if self.packed else DataLookup
+            self.lookup = kind(self.data, data_format, adopt=adopt, wrap=self.wrap)
         except Exception:
             self.data_format = None  # nothing usable: the next render tries again (and says why)
             raise
@@ -110,7 +115,7 @@ def _check_memory(shape) -> None:
     from rcq.io.volfile import available_memory
 
     voxels = int(np.prod(shape[:3]))
-    need = voxels * (4 * 2 + 16)
+    need = voxels * (4 + 8 + 16)  # the packed float32 lookup: 8 bytes per voxel
     avail = available_memory()
     if avail is not None and need > avail:
         z, y, x = shape[:3]

@@ -157,6 +157,12 @@ class DataLookup:
         if adopt is not None and data_format == "float32":
             adopt(padded)
         del data
+        self.strides = padded_strides(self.res)
+        self._store(padded)
+
+    def _store(self, padded: np.ndarray) -> None:
+        """Put the padded, encoded (Z + 6, Y + 6, X + 6) host array on the device as ``self.array``
+        (:class:`rcq.volume.packed.PackedLookup` stores its own layout instead)."""
         padded = padded.ravel()
         # 8- and 16-bit values are read as the 32-bit words that hold them:
         # CPUs have no 8- or 16-bit gather, and LLVM would split those into
@@ -169,8 +175,6 @@ class DataLookup:
             words[:padded.size] = padded
             self.array = mi.UInt32(words.view(np.uint32))
             del words
-        del padded
-        self.strides = padded_strides(self.res)
 
     @property
     def _dtype(self):
@@ -277,23 +281,38 @@ class DataLookup:
                     cache[key] = self._fetch(base + ((ix * S[0] + iy * S[1] + iz * S[2]) & 0xFFFFFFFF))
                 return cache[key]
 
-        def voxel(axis, i, j, k):
-            """Voxel at offset i along ``axis`` and (j, k) along the other two, in order."""
-            o = [0, 0, 0]
-            others = [a for a in range(3) if a != axis]
-            o[axis], o[others[0]], o[others[1]] = i, j, k
-            return at(*o)
+        return _stencil_gradient(at, w, self.res)
 
-        value, du = None, []
-        for axis in range(3):
-            others = [a for a in range(3) if a != axis]
-            wj, wk = w[others[0]], w[others[1]]
-            # B[i]: the bilinear value of the slice at offset i along the axis.
-            B = {i: _lerp(_lerp(voxel(axis, i, 0, 0), voxel(axis, i, 1, 0), wj),
-                          _lerp(voxel(axis, i, 0, 1), voxel(axis, i, 1, 1), wj), wk) for i in (-1, 0, 1, 2)}
-            t = w[axis]
-            plus, minus = _lerp(B[1], B[2], t), _lerp(B[-1], B[0], t)
-            du.append((plus - minus) * (0.5 * self.res[axis]))
-            if axis == 0:
-                value = _lerp(B[0], B[1], t)
-        return value, du
+
+def _stencil_offsets(axis, i, j, k):
+    """Offsets (x, y, z) of the voxel at offset i along ``axis`` and (j, k) along the other two, in order."""
+    o = [0, 0, 0]
+    others = [a for a in range(3) if a != axis]
+    o[axis], o[others[0]], o[others[1]] = i, j, k
+    return tuple(o)
+
+
+#: the 32 voxels (offsets from the cell's corner) that the gradient stencil reads
+STENCIL = sorted({_stencil_offsets(a, i, j, k) for a in range(3) for i in (-1, 0, 1, 2)
+                  for j in (0, 1) for k in (0, 1)})
+
+
+def _stencil_gradient(at, w, res):
+    """Value and central differences from ``at(ix, iy, iz)`` (the voxels of :data:`STENCIL`) and weights w."""
+    value, du = None, []
+    for axis in range(3):
+        others = [a for a in range(3) if a != axis]
+        wj, wk = w[others[0]], w[others[1]]
+
+        def voxel(i, j, k, axis=axis):
+            return at(*_stencil_offsets(axis, i, j, k))
+
+        # B[i]: the bilinear value of the slice at offset i along the axis.
+        B = {i: _lerp(_lerp(voxel(i, 0, 0), voxel(i, 1, 0), wj),
+                      _lerp(voxel(i, 0, 1), voxel(i, 1, 1), wj), wk) for i in (-1, 0, 1, 2)}
+        t = w[axis]
+        plus, minus = _lerp(B[1], B[2], t), _lerp(B[-1], B[0], t)
+        du.append((plus - minus) * (0.5 * res[axis]))
+        if axis == 0:
+            value = _lerp(B[0], B[1], t)
+    return value, du
