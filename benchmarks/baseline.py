@@ -29,10 +29,8 @@ def plain_march(tex, tf, o, d, steps: int, dt: float):
     return C, T
 
 
-def run(data: np.ndarray, res: int, steps: int):
-    """Time one frame of res^2 rays x steps samples; returns (seconds, samples)."""
-    import time
-
+def march_frame(data: np.ndarray, res: int, steps: int):
+    """``(frame, samples)``: one frame of the plain march (res^2 rays x steps samples), evaluated."""
     tex = mi.Texture3f(mi.TensorXf(data[..., None]), use_accel=False)
     lut = np.linspace(0, 1, 256, dtype=np.float32)
     tf = mi.Texture1f(mi.TensorXf(np.stack([lut, lut**2, 1 - lut, 0.02 * lut], -1)), use_accel=False)
@@ -47,13 +45,21 @@ def run(data: np.ndarray, res: int, steps: int):
         dr.eval(C, T)
         dr.sync_thread()
 
+    return frame, float(res * res * steps)
+
+
+def run(data: np.ndarray, res: int, steps: int):
+    """Time one frame of res^2 rays x steps samples; returns (seconds, samples)."""
+    import time
+
+    frame, samples = march_frame(data, res, steps)
     frame()  # compile
     times = []
     for _ in range(3):
         t0 = time.perf_counter()
         frame()
         times.append(time.perf_counter() - t0)
-    return float(np.median(times)), float(res * res * steps)
+    return float(np.median(times)), samples
 
 
 @dr.syntax
@@ -93,33 +99,41 @@ class _Nearest:
         return dr.gather(mi.Float, self.lookup.array, base)
 
 
+def lookup_frame(lookup, res: int, steps: int, nearest: bool = False):
+    """``(frame, samples)``: one frame of the loop that only looks ``lookup`` up (res^2 rays x steps)."""
+    idx = dr.arange(mi.UInt32, res * res)
+    o = mi.Point3f((mi.Float(idx % res) + 0.5) / res, (mi.Float(idx // res) + 0.5) / res, 0.0)
+    d = mi.Vector3f(0.05, 0.03, 1.0)
+    src = _Nearest(lookup) if nearest else lookup
+
+    def frame():
+        dr.eval(_lookup_loop(src, o, d, steps, 1.0 / steps, nearest))
+        dr.sync_thread()
+
+    return frame, float(res * res * steps)
+
+
 def lookup_ceiling(data: np.ndarray, res: int, steps: int):
     """Samples/s of loops that only look the data up (rcq's trilinear lookup; one gather).
 
     Returns ``{"trilinear": M samples/s, "nearest": M samples/s}``: what a
     march on this machine could reach if classifying and compositing were free.
+    The trilinear loop reads main's :class:`rcq.volume.lookup.DataLookup`
+    (eight gathers), the yardstick issue 19 states its goal against.
     """
     import time
 
     from rcq.volume.lookup import DataLookup
 
     lookup = DataLookup(data, "float32")
-    idx = dr.arange(mi.UInt32, res * res)
-    o = mi.Point3f((mi.Float(idx % res) + 0.5) / res, (mi.Float(idx // res) + 0.5) / res, 0.0)
-    d = mi.Vector3f(0.05, 0.03, 1.0)
     out = {}
     for name, nearest in (("trilinear", False), ("nearest", True)):
-        src = _Nearest(lookup) if nearest else lookup
-
-        def frame(src=src, nearest=nearest):
-            dr.eval(_lookup_loop(src, o, d, steps, 1.0 / steps, nearest))
-            dr.sync_thread()
-
+        frame, samples = lookup_frame(lookup, res, steps, nearest)
         frame()
         times = []
         for _ in range(3):
             t0 = time.perf_counter()
             frame()
             times.append(time.perf_counter() - t0)
-        out[name] = res * res * steps / float(np.median(times)) / 1e6
+        out[name] = samples / float(np.median(times)) / 1e6
     return out

@@ -37,6 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=256)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--only", default="", help="comma-separated layout names (default: all)")
+    ap.add_argument("--dir", default="0.05,0.03,1.0", help="the rays' direction (o in the z = 0 face)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -249,7 +250,7 @@ def main(argv=None) -> int:
     names = [n for n in layouts if not only or n in only]
     idx = dr.arange(mi.UInt32, args.res * args.res)
     o = mi.Point3f((mi.Float(idx % args.res) + 0.5) / args.res, (mi.Float(idx // args.res) + 0.5) / args.res, 0.0)
-    d = mi.Vector3f(0.05, 0.03, 1.0)
+    d = mi.Vector3f(*[float(c) for c in args.dir.split(",")])
     # The exactness check: random points incl. beyond the box, every layout against today's same format.
     rng = np.random.default_rng(1)
     u = rng.uniform(-0.2, 1.2, size=(3, 1 << 16)).astype(np.float32)

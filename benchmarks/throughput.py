@@ -6,6 +6,12 @@ kernel compilation) separately, then seconds per frame (median of the
 later frames) and millions of samples per second (samples actually taken,
 counted by the kernel itself).
 
+In the same process and alternating, frame by frame: the same render with
+main's lookup (:class:`rcq.volume.lookup.DataLookup`, eight gathers)
+swapped in for the packed one (:class:`rcq.volume.packed.PackedLookup`),
+the loop that only does main's trilinear lookup, and the plain Dr.Jit
+march (benchmarks/baseline.py). Issue 19's goals are the ratios to these.
+
     python benchmarks/throughput.py [--n 256] [--res 512] [--f 2] [--frames 5] [--json out.json]
 """
 
@@ -15,8 +21,7 @@ import argparse
 import statistics
 import time
 
-from baseline import lookup_ceiling
-from baseline import run as run_baseline
+from baseline import lookup_frame, march_frame
 from common import BENCH_TF, git_rev, machine, save_json, sphere_density, timed, volume_scene
 
 
@@ -31,6 +36,7 @@ def main(argv=None) -> int:
     ap.add_argument("--shading", default="none", choices=["none", "phong"])
     ap.add_argument("--compositing", default="front_to_back", choices=["front_to_back", "back_to_front"])
     ap.add_argument("--bits", type=int, default=0, help="accumulation buffer bits (0: float)")
+    ap.add_argument("--data_format", default="float32", choices=["float32", "float16", "uint8"])
     ap.add_argument("--variant", default="llvm_ad_rgb")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
@@ -45,7 +51,7 @@ def main(argv=None) -> int:
     data = sphere_density(args.n)
     integ = {"type": "raycast", "samples_per_voxel": args.f, "tf": "linear", "tf_points": BENCH_TF,
              "order": args.order, "interpolation": args.interpolation, "shading": args.shading,
-             "compositing": args.compositing, "accumulation_bits": args.bits}
+             "compositing": args.compositing, "accumulation_bits": args.bits, "data_format": args.data_format}
     scene = mi.load_dict(volume_scene(data, res=args.res, integrator=integ))
     renderer = scene.integrator().renderer
     renderer.count_samples = True
@@ -56,12 +62,55 @@ def main(argv=None) -> int:
         dr.sync_thread()
         return img
 
-    first, times = timed(frame, args.frames)
+    first, _ = timed(frame, 0)
     samples = float(dr.sum(renderer.last_steps)[0])
+    from rcq.volume.lookup import DataLookup
+
+    grid = renderer._grid
+    packed_lookup = grid.lookup
+    main_lookup = DataLookup(grid.data, args.data_format, wrap=grid.wrap)
+    img_packed = np.array(frame())
+    grid.lookup = main_lookup
+    img_main = np.array(frame())
+    grid.lookup = packed_lookup
+    lookup_only, lookup_samples = lookup_frame(DataLookup(sphere_density(args.n), "float32"), args.res, 256)
+    nearest_only, _ = lookup_frame(DataLookup(sphere_density(args.n), "float32"), args.res, 256, nearest=True)
+    plain, base_samples = march_frame(sphere_density(128), args.res, 256)
+    lookup_only()
+    nearest_only()
+    plain()
+
+    def with_lookup(lut):
+        def run():
+            grid.lookup = lut
+            try:
+                frame()
+            finally:
+                grid.lookup = packed_lookup
+        return run
+
+    runs = {"packed": frame, "main_lookup": with_lookup(main_lookup), "lookup_only": lookup_only,
+            "nearest_only": nearest_only, "plain_march": plain}
+    t = {k: [] for k in runs}
+    for _ in range(args.frames):  # alternating: the machine's speed drifts
+        for k, fn in runs.items():
+            t0 = time.perf_counter()
+            fn()
+            t[k].append(time.perf_counter() - t0)
+    times = t["packed"]
     per_frame = statistics.median(times)
-    base_s, base_samples = run_baseline(sphere_density(128), args.res, 256)
-    base_rate = base_samples / base_s / 1e6
-    ceiling = lookup_ceiling(sphere_density(args.n), args.res, 256)
+
+    def paired(a, b):
+        """Median over rounds of time a / time b (each pair measured back to back)."""
+        return statistics.median([x / y for x, y in zip(t[a], t[b], strict=True)])
+
+    base_rate = base_samples / statistics.median(t["plain_march"]) / 1e6
+    ceiling = {"trilinear": lookup_samples / statistics.median(t["lookup_only"]) / 1e6,
+               "nearest": lookup_samples / statistics.median(t["nearest_only"]) / 1e6}
+    # rates in samples/s; per-round ratios of rates are inverse ratios of times
+    vs_lookup = paired("lookup_only", "packed") * samples / lookup_samples
+    vs_plain = paired("plain_march", "packed") * samples / base_samples
+    vs_main = paired("main_lookup", "packed")
     result = {
         "benchmark": "throughput",
         "date": time.strftime("%Y-%m-%d"),
@@ -82,18 +131,27 @@ def main(argv=None) -> int:
         "frame_s_all": times,
         "samples": samples,
         "msamples_per_s": samples / per_frame / 1e6,
-        "mean_image": float(np.mean(np.array(frame()))),
+        "data_format": args.data_format,
+        "mean_image": float(np.mean(img_packed)),
+        "image_equal_to_main_lookup": bool(np.array_equal(img_packed, img_main)),
+        "image_max_diff_to_main_lookup": float(np.abs(img_packed - img_main).max()),
         "baseline_msamples_per_s": base_rate,
-        "rate_vs_baseline": samples / per_frame / 1e6 / base_rate,
+        "rate_vs_baseline": vs_plain,
         "lookup_only_msamples_per_s": ceiling,
+        "rate_vs_lookup_only": vs_lookup,
+        "main_lookup_msamples_per_s": samples / statistics.median(t["main_lookup"]) / 1e6,
+        "speedup_vs_main_lookup": vs_main,
+        "times_s": t,
     }
     print(f"{args.order}/{args.interpolation}/{args.shading}/{args.compositing}/{args.bits} bits, "
           f"{args.n}^3 grid, {args.res}^2 image, f={args.f}: "
           f"first frame {first:.3f} s (with compilation), "
           f"then {per_frame:.3f} s/frame, {samples / 1e6:.1f} M samples, "
           f"{result['msamples_per_s']:.0f} M samples/s; plain Dr.Jit march (128^3, 256 steps) "
-          f"{base_rate:.0f} M samples/s in the same run: ratio {result['rate_vs_baseline']:.2f}; loops that only "
-          f"look the data up: trilinear {ceiling['trilinear']:.0f}, nearest {ceiling['nearest']:.0f} M samples/s")
+          f"{base_rate:.0f} M samples/s in the same run: ratio {vs_plain:.2f}; loops that only "
+          f"look the data up: trilinear {ceiling['trilinear']:.0f} (ratio {vs_lookup:.2f}), nearest "
+          f"{ceiling['nearest']:.0f} M samples/s; with main's DataLookup {result['main_lookup_msamples_per_s']:.0f} "
+          f"M samples/s (packed is {vs_main:.2f}x as fast; image equal: {result['image_equal_to_main_lookup']})")
     save_json(args.json, result)
     return 0
 
