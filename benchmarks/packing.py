@@ -16,7 +16,14 @@ and must return the same values bit for bit (checked here before timing):
 * ``f16 quad u64``: the quad as one UInt64, decoded by bits: two gathers;
 * ``u8 x8``: today's uint8 (four per word, one word per corner);
 * ``u8 quad u32``: the 2x2 (x, y) quad of codes in one 32-bit word: two gathers;
-* ``u8 cube u64``: the 2x2x2 cell in one UInt64: one gather.
+* ``u8 cube u64``: the 2x2x2 cell in one UInt64: one gather;
+* ``f32 bricks``, ``f16 bricks``, ``u8 bricks``: today's storage and eight
+  gathers, the grid in 8^3 bricks (:class:`rcq.volume.packed.PackedLookup`).
+
+Each layout is timed twice: in the loop that only looks up (rays nearly
+along z, ``--dir``), and in the march itself (the throughput benchmark's
+scene, post, unshaded, f = 2, at ``--march-res``), the layout swapped in
+for the grid's lookup; kernel times from Dr.Jit's kernel history.
 
     python benchmarks/packing.py [--n 256] [--res 512] [--steps 256] [--rounds 5] [--json out.json]
 """
@@ -38,6 +45,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--only", default="", help="comma-separated layout names (default: all)")
     ap.add_argument("--dir", default="0.05,0.03,1.0", help="the rays' direction (o in the z = 0 face)")
+    ap.add_argument("--march-res", type=int, default=256, help="image size of the march timing (0: none)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -49,6 +57,7 @@ def main(argv=None) -> int:
 
     rcq.set_variant("llvm_ad_rgb")
     from rcq.volume.lookup import PAD, DataLookup, _cell, _lerp, padded_strides
+    from rcq.volume.packed import PackedLookup, half_to_float
 
     data = sphere_density(args.n)
     res3 = data.shape[::-1]
@@ -75,11 +84,10 @@ def main(argv=None) -> int:
         return dr.select((bits & 0x8000) != 0, -mag, mag)
 
     def half_lo(w):
-        """The half in w's low 16 bits: its bits moved to float32's places are its value times 2^-112."""
-        return dr.reinterpret_array(mi.Float, ((w << 13) & 0x0FFFE000) | ((w << 16) & 0x80000000)) * 2.0**112
+        return half_to_float(w, False)
 
     def half_hi(w):
-        return dr.reinterpret_array(mi.Float, ((w >> 3) & 0x0FFFE000) | (w & 0x80000000)) * 2.0**112
+        return half_to_float(w, True)
 
     A2f, A4f = mi.Vector2f, mi.Vector4f
     A2h = dr.llvm.ad.Array2f16
@@ -94,6 +102,8 @@ def main(argv=None) -> int:
     reg("f32 x8", "float32", lambda: DataLookup(data, "float32").eval)
     reg("f16 x8", "float16", lambda: DataLookup(data, "float16").eval)
     reg("u8 x8", "uint8", lambda: DataLookup(data, "uint8").eval)
+    for fmt, short in (("float32", "f32"), ("float16", "f16"), ("uint8", "u8")):
+        reg(f"{short} bricks", fmt, lambda fmt=fmt: PackedLookup(data, fmt).eval)
 
     def f32_pair_a2():
         arr = mi.Float(np.stack([P32, shifted(P32, 1)], -1).ravel())
@@ -271,26 +281,80 @@ def main(argv=None) -> int:
         dr.eval(_lookup_fn_loop(fn, o, d, args.steps, 1.0 / args.steps))
         dr.sync_thread()
 
+    # The march: the throughput benchmark's scene, one per format, each layout swapped in for the lookup.
+    from common import BENCH_TF, volume_scene
+
+    scenes = {}
+    if args.march_res:
+        for fmt in sorted({layouts[nm][0] for nm in names}):
+            integ = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF,
+                     "data_format": fmt}
+            scene = mi.load_dict(volume_scene(data, res=args.march_res, integrator=integ))
+            mi.render(scene, spp=1)
+            grid = scene.integrator().renderer._grid
+            scenes[fmt] = (scene, grid, grid.lookup)
+
+    class Swapped:
+        """The grid's own lookup with ``eval`` replaced by a layout's."""
+
+        def __init__(self, lookup, fn):
+            self._lookup, self.eval = lookup, fn
+
+        def __getattr__(self, name):
+            return getattr(self._lookup, name)
+
+    def march(name):
+        fmt = layouts[name][0]
+        scene, grid, own = scenes[fmt]
+        grid.lookup = Swapped(own, fns[name])
+        try:
+            dr.kernel_history()
+            img = mi.render(scene, spp=1)
+            dr.eval(img)
+            dr.sync_thread()
+            return max(k.get("execution_time", 0.0) for k in dr.kernel_history()) / 1e3, np.array(img)
+        finally:
+            grid.lookup = own
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
     times = {n: [] for n in names}
+    mtimes = {n: [] for n in names}
+    images = {}
     for name in names:
         frame(fns[name])
-    for _ in range(args.rounds):
-        for name in names:
+        if scenes:
+            _, images[name] = march(name)
+    for r in range(args.rounds):
+        for name in (names if r % 2 == 0 else names[::-1]):
             t0 = time.perf_counter()
             frame(fns[name])
             times[name].append(time.perf_counter() - t0)
+            if scenes:
+                mtimes[name].append(march(name)[0])
     samples = args.res * args.res * args.steps
-    base = statistics.median(times["f32 x8"]) if "f32 x8" in times else None
     result = {"benchmark": "packing", "date": time.strftime("%Y-%m-%d"), "machine": machine(),
-              "grid": args.n, "image": args.res, "steps": args.steps, "layouts": {}}
+              "grid": args.n, "image": args.res, "steps": args.steps, "dir": args.dir,
+              "march_image": args.march_res, "layouts": {}}
+    first = {}
     for name in names:
+        fmt = layouts[name][0]
+        base = first.setdefault(fmt, name)  # today's layout of the format comes first
+
+        def paired(t, base=base, name=name):
+            return statistics.median([a / b for a, b in zip(t[name], t[base], strict=True)])
+
         med = statistics.median(times[name])
-        ratios = None if base is None else statistics.median(
-            [t / b for t, b in zip(times[name], times["f32 x8"], strict=True)])
-        result["layouts"][name] = {"s": times[name], "msamples_per_s": samples / med / 1e6,
-                                   "time_vs_f32x8": ratios}
-        print(f"{name:14s} {samples / med / 1e6:7.0f} M samples/s   time / today's f32 (paired) "
-              f"{ratios if ratios is None else round(ratios, 3)}")
+        entry = {"format": fmt, "lookup_loop_s": times[name], "lookup_loop_msamples_per_s": samples / med / 1e6,
+                 "lookup_loop_time_vs_today": paired(times)}
+        line = (f"{name:14s} lookup loop {samples / med / 1e6:6.0f} M samples/s, time / today's {fmt} "
+                f"{entry['lookup_loop_time_vs_today']:.3f}")
+        if scenes:
+            entry.update({"march_kernel_s": mtimes[name], "march_time_vs_today": paired(mtimes),
+                          "march_image_equal_to_today": bool(np.array_equal(images[name], images[base]))})
+            line += (f"; march kernel {1e3 * statistics.median(mtimes[name]):6.1f} ms, time / today's "
+                     f"{entry['march_time_vs_today']:.3f} (image equal: {entry['march_image_equal_to_today']})")
+        result["layouts"][name] = entry
+        print(line)
     save_json(args.json, result)
     return 0
 

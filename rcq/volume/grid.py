@@ -46,8 +46,8 @@ class Grid:
     _stored: dict = field(default_factory=dict, repr=False)
     #: per-block (min, max) of the data, by block size (rcq.march.skip)
     block_bounds: dict = field(default_factory=dict, repr=False)
-    #: store neighbours packed (:class:`rcq.volume.packed.PackedLookup`: the same values, fewer
-    #: gathers, more memory); False: :class:`rcq.volume.lookup.DataLookup`, e.g. to differentiate
+    #: store the lookup's grid in bricks (:class:`rcq.volume.packed.PackedLookup`: the same values,
+    #: fewer cache misses); False: :class:`rcq.volume.lookup.DataLookup`, e.g. to differentiate
     packed: bool = True
 
     @property
@@ -115,7 +115,7 @@ def _check_memory(shape) -> None:
     from rcq.io.volfile import available_memory
 
     voxels = int(np.prod(shape[:3]))
-    need = voxels * (4 + 8 + 16)  # the packed float32 lookup: 8 bytes per voxel
+    need = voxels * (4 * 2 + 16)
     avail = available_memory()
     if avail is not None and need > avail:
         z, y, x = shape[:3]

@@ -88,10 +88,15 @@ class PackedLookup(DataLookup):
         if B**3 * nb[0] * nb[1] * nb[2] >= 2**32:
             raise OptionError(f"a {shape[2] - 2 * PAD}x{shape[1] - 2 * PAD}x{shape[0] - 2 * PAD} grid in "
                               f"{B}^3 bricks has more voxels than 32-bit indices reach; crop or downsample it")
-        # Beyond the padded grid the bricks hold edge copies that no lookup reads.
-        full = np.pad(padded, [(0, n * B - s) for n, s in zip(nb, shape, strict=True)], mode="edge")
-        bricks = full.reshape(nb[0], B, nb[1], B, nb[2], B).transpose(0, 2, 4, 1, 3, 5).ravel()
-        del full
+        # One slab of B planes at a time (set-up holds one grid copy more than DataLookup's,
+        # not two); beyond the padded grid the bricks hold edge copies that no lookup reads.
+        bricks = np.empty((nb[0], nb[1], nb[2], B, B, B), dtype=padded.dtype)
+        for bz in range(nb[0]):
+            slab = padded[bz * B:(bz + 1) * B]
+            slab = np.pad(slab, [(0, B - slab.shape[0]), (0, nb[1] * B - shape[1]), (0, nb[2] * B - shape[2])],
+                          mode="edge")
+            bricks[bz] = slab.reshape(B, nb[1], B, nb[2], B).transpose(1, 3, 0, 2, 4)
+        bricks = bricks.reshape(-1)
         self.bricks = (nb[2], nb[1], nb[0])
         #: per axis (x, y, z): the index step from one brick to the next
         self.brick_strides = (B**3, B**3 * nb[2], B**3 * nb[2] * nb[1])
