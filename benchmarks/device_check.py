@@ -3,9 +3,14 @@
 1. Correctness: a small scene rendered with ``cuda_ad_rgb`` must match
    ``llvm_ad_rgb`` (the tested CPU variant) in every order, to float32
    rounding of the different backends (5e-5 here).
+   The bricked lookup (``rcq.volume.packed.PackedLookup``, the default)
+   must equal ``DataLookup`` bit for bit on the device too: value and
+   gradient stencil, every storage format and wrap mode.
 2. Speed: the issue's GPU benchmark, 1024x1024 of a 512^3 grid (the sphere
    density), post-classified, f = 2, unshaded and shaded; frames per second
-   after a warm-up frame, median of 10.
+   after a warm-up frame, median of 10. Unshaded, the same frames with
+   main's row-by-row ``DataLookup`` swapped in, alternating: whether the
+   bricks pay on a GPU as they do on the CPU (issue 19).
 
 Writes a JSON (``--json``) and prints one line per result. On a machine
 without CUDA it says so and exits 2. ``--variant llvm_ad_rgb`` dry-runs the
@@ -50,6 +55,65 @@ def _render(variant: str, data, res: int, spp: int = 1, **integ):
     return scene, frame, first, np.array(img, dtype=np.float64)
 
 
+def scene_of(frame):
+    return frame.scene
+
+
+def _check_packed(variant: str, out) -> bool:
+    """PackedLookup against DataLookup on the device, bit for bit (value and gradient stencil)."""
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    from rcq.volume.lookup import DATA_FORMATS, WRAPS, DataLookup
+    from rcq.volume.packed import PackedLookup
+
+    rng = np.random.default_rng(19)
+    data = rng.uniform(-1, 3, (11, 13, 19)).astype(np.float32)
+    data[rng.uniform(size=data.shape) < 0.2] = 0.0
+    data[rng.uniform(size=data.shape) < 0.1] = rng.uniform(1e-7, 6e-5)
+    u = rng.uniform(-1.3, 2.3, (3, 20000)).astype(np.float32)
+    p = mi.Point3f(*[mi.Float(c) for c in u])
+    ok = True
+    for fmt in DATA_FORMATS:
+        for wrap in WRAPS:
+            a, b = DataLookup(data, fmt, wrap=wrap), PackedLookup(data, fmt, wrap=wrap)
+            (va, ga), (vb, gb) = a.eval_gradient(p), b.eval_gradient(p)
+            same = (np.array_equal(np.array(a.eval(p)[0]), np.array(b.eval(p)[0]))
+                    and np.array_equal(np.array(va), np.array(vb))
+                    and all(np.array_equal(np.array(x), np.array(y)) for x, y in zip(ga, gb, strict=True)))
+            ok &= same
+            out["checks"].append({"packed_lookup": fmt, "wrap": wrap, "equal_to_DataLookup": same, "passed": same})
+            print(f"{variant} PackedLookup {fmt} {wrap}: equal to DataLookup bit for bit: "
+                  f"{'ok' if same else 'FAILED'}", flush=True)
+    return ok
+
+
+def _bricks_vs_rows(scene, frame, frames: int, n: int, res: int):
+    """Frame times with the bricked lookup and with main's DataLookup swapped in, alternating."""
+    from rcq.volume.lookup import DataLookup
+
+    grid = scene.integrator().renderer._grid
+    bricks = grid.lookup
+    rows = DataLookup(grid.data, grid.data_format, wrap=grid.wrap)
+    t = {"bricks": [], "rows": []}
+    for lut in (rows, bricks):
+        grid.lookup = lut
+        frame()
+    for i in range(frames):
+        for name, lut in ((("bricks", bricks), ("rows", rows)) if i % 2 else (("rows", rows), ("bricks", bricks))):
+            grid.lookup = lut
+            t0 = time.perf_counter()
+            frame()
+            t[name].append(time.perf_counter() - t0)
+    grid.lookup = bricks
+    ratio = statistics.median([b / r for b, r in zip(t["bricks"], t["rows"], strict=True)])
+    print(f"  bricked lookup / row-by-row DataLookup, frame time (paired median): {ratio:.3f}", flush=True)
+    return {"grid": n, "image": res, "shading": "none", "lookup_ab": t, "bricks_over_rows": ratio}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--variant", default="cuda_ad_rgb")
@@ -88,10 +152,13 @@ def main(argv=None) -> int:
         print(f"{args.variant} against llvm_ad_rgb, {integ}: max |difference| {err:.2e} "
               f"{'ok' if passed else 'FAILED'}", flush=True)
 
+    ok &= _check_packed(args.variant, out)
+
     n, res = (64, 128) if args.quick else (512, 1024)
     data = sphere_density(n)
     for shading in ("none", "phong"):
-        _, frame, first, _ = _render(args.variant, data, res, shading=shading)
+        scene, frame, first, _ = _render(args.variant, data, res, shading=shading)
+        frame.scene = scene
         times = []
         for _ in range(args.frames):
             t0 = time.perf_counter()
@@ -102,6 +169,8 @@ def main(argv=None) -> int:
                                "frame_s": med, "fps": 1.0 / med, "frame_s_all": times})
         print(f"{args.variant} {n}^3 at {res}^2, post, {shading}: first frame {first:.2f} s, "
               f"then {med * 1e3:.1f} ms/frame = {1.0 / med:.1f} frames/s", flush=True)
+        if shading == "none":
+            out["timings"].append(_bricks_vs_rows(scene_of(frame), frame, args.frames, n, res))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(out, fh, indent=2)
