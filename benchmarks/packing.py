@@ -18,7 +18,10 @@ and must return the same values bit for bit (checked here before timing):
 * ``u8 quad u32``: the 2x2 (x, y) quad of codes in one 32-bit word: two gathers;
 * ``u8 cube u64``: the 2x2x2 cell in one UInt64: one gather;
 * ``f32 bricks``, ``f16 bricks``, ``u8 bricks``: today's storage and eight
-  gathers, the grid in 8^3 bricks (:class:`rcq.volume.packed.PackedLookup`).
+  gathers, the grid in 8^3 bricks (:class:`rcq.volume.packed.PackedLookup`);
+* where the time goes (different images, marked so): ``f32 nearest``, one
+  gather per sample (the nearest voxel), and ``no memory``, an analytic
+  field in place of the lookup.
 
 Each layout is timed twice: in the loop that only looks up (rays nearly
 along z, ``--dir``), and in the march itself (the throughput benchmark's
@@ -104,6 +107,23 @@ def main(argv=None) -> int:
     reg("u8 x8", "uint8", lambda: DataLookup(data, "uint8").eval)
     for fmt, short in (("float32", "f32"), ("float16", "f16"), ("uint8", "u8")):
         reg(f"{short} bricks", fmt, lambda fmt=fmt: PackedLookup(data, fmt).eval)
+
+    def nearest():
+        lut = DataLookup(data, "float32")
+
+        def ev(p):
+            base, _ = _cell(p, res3, S)
+            return [dr.gather(mi.Float, lut.array, base)]
+        return ev
+    reg("f32 nearest", "float32", nearest)
+
+    def analytic():
+        """No memory at all: sphere_density's shape without its ripples (where the time goes)."""
+        def ev(p):
+            x, y, z = p[0] - 0.5, p[1] - 0.5, p[2] - 0.5
+            return [dr.maximum(1.0 - (x * x + y * y + z * z) * (1.0 / 0.42**2), 0.0)]
+        return ev
+    reg("no memory", "float32", analytic)
 
     def f32_pair_a2():
         arr = mi.Float(np.stack([P32, shifted(P32, 1)], -1).ravel())
@@ -274,6 +294,9 @@ def main(argv=None) -> int:
         if fmt not in ref:
             ref[fmt] = np.array(DataLookup(data, fmt).eval(pts)[0])
         same = np.array_equal(got, ref[fmt])
+        if name in ("f32 nearest", "no memory"):
+            print(f"{name:14s} (not a lookup of the grid: where the time goes)")
+            continue
         print(f"{name:14s} equal to today's {fmt}: {same}" + ("" if same else
               f" (max diff {np.abs(got - ref[fmt]).max():.3g})"))
 

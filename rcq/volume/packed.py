@@ -88,19 +88,25 @@ class PackedLookup(DataLookup):
         if B**3 * nb[0] * nb[1] * nb[2] >= 2**32:
             raise OptionError(f"a {shape[2] - 2 * PAD}x{shape[1] - 2 * PAD}x{shape[0] - 2 * PAD} grid in "
                               f"{B}^3 bricks has more voxels than 32-bit indices reach; crop or downsample it")
-        # One slab of B planes at a time (set-up holds one grid copy more than DataLookup's,
-        # not two); beyond the padded grid the bricks hold edge copies that no lookup reads.
-        bricks = np.empty((nb[0], nb[1], nb[2], B, B, B), dtype=padded.dtype)
+        self.bricks = (nb[2], nb[1], nb[0])
+        #: per axis (x, y, z): the index step from one brick to the next
+        self.brick_strides = (B**3, B**3 * nb[2], B**3 * nb[2] * nb[1])
+        # As DataLookup: 8- and 16-bit values in the 32-bit words that hold them (a brick's
+        # B^3 values fill whole words). The bricks go to the device one slab of B planes at
+        # a time, so that set-up holds no second host copy of the grid; beyond the padded
+        # grid the bricks hold edge copies that no lookup reads.
+        per_word = 4 // padded.itemsize
+        kind = mi.Float if per_word == 1 else mi.UInt32
+        words = B**3 * nb[1] * nb[2] // per_word
+        self.array = dr.zeros(kind, words * nb[0])
         for bz in range(nb[0]):
             slab = padded[bz * B:(bz + 1) * B]
             slab = np.pad(slab, [(0, B - slab.shape[0]), (0, nb[1] * B - shape[1]), (0, nb[2] * B - shape[2])],
                           mode="edge")
-            bricks[bz] = slab.reshape(B, nb[1], B, nb[2], B).transpose(1, 3, 0, 2, 4)
-        bricks = bricks.reshape(-1)
-        self.bricks = (nb[2], nb[1], nb[0])
-        #: per axis (x, y, z): the index step from one brick to the next
-        self.brick_strides = (B**3, B**3 * nb[2], B**3 * nb[2] * nb[1])
-        super()._store(bricks)
+            slab = np.ascontiguousarray(slab.reshape(B, nb[1], B, nb[2], B).transpose(1, 3, 0, 2, 4)).reshape(-1)
+            dr.scatter(self.array, kind(slab if per_word == 1 else slab.view(np.uint32)),
+                       dr.arange(mi.UInt32, bz * words, (bz + 1) * words))
+            dr.eval(self.array)
 
     def _fetch(self, idx):
         if self.format != "float16":
