@@ -91,22 +91,33 @@ class PackedLookup(DataLookup):
         self.bricks = (nb[2], nb[1], nb[0])
         #: per axis (x, y, z): the index step from one brick to the next
         self.brick_strides = (B**3, B**3 * nb[2], B**3 * nb[2] * nb[1])
-        # As DataLookup: 8- and 16-bit values in the 32-bit words that hold them (a brick's
-        # B^3 values fill whole words). The bricks go to the device one slab of B planes at
-        # a time, so that set-up holds no second host copy of the grid; beyond the padded
-        # grid the bricks hold edge copies that no lookup reads.
+        # The rows go to the device as DataLookup stores them (8- and 16-bit values in the
+        # 32-bit words that hold them), and one kernel reorders them into bricks there (on the
+        # host, a transposed copy would be a second host copy and single-threaded). Beyond the
+        # padded grid the bricks hold edge copies, which no lookup reads.
+        super()._store(padded)
+        rows = self.array
         per_word = 4 // padded.itemsize
-        kind = mi.Float if per_word == 1 else mi.UInt32
-        words = B**3 * nb[1] * nb[2] // per_word
-        self.array = dr.zeros(kind, words * nb[0])
-        for bz in range(nb[0]):
-            slab = padded[bz * B:(bz + 1) * B]
-            slab = np.pad(slab, [(0, B - slab.shape[0]), (0, nb[1] * B - shape[1]), (0, nb[2] * B - shape[2])],
-                          mode="edge")
-            slab = np.ascontiguousarray(slab.reshape(B, nb[1], B, nb[2], B).transpose(1, 3, 0, 2, 4)).reshape(-1)
-            dr.scatter(self.array, kind(slab if per_word == 1 else slab.view(np.uint32)),
-                       dr.arange(mi.UInt32, bz * words, (bz + 1) * words))
-            dr.eval(self.array)
+        bits = 32 // per_word
+        Zp, Yp, Xp = shape
+        w = dr.arange(mi.UInt32, B**3 * nb[0] * nb[1] * nb[2] // per_word)
+        out = None
+        for k in range(per_word):
+            j = w * per_word + k  # the element's place in brick order
+            b = j >> (3 * _SHIFT)
+            bx, by, bz = b % nb[2], (b // nb[2]) % nb[1], b // (nb[2] * nb[1])
+            x = dr.minimum(bx * B + (j & (B - 1)), Xp - 1)
+            y = dr.minimum(by * B + ((j >> _SHIFT) & (B - 1)), Yp - 1)
+            z = dr.minimum(bz * B + ((j >> (2 * _SHIFT)) & (B - 1)), Zp - 1)
+            i = (z * Yp + y) * Xp + x  # its place in the rows
+            if per_word == 1:
+                out = dr.gather(mi.Float, rows, i)
+                break
+            code = (dr.gather(mi.UInt32, rows, i // per_word) >> ((i % per_word) * bits)) & ((1 << bits) - 1)
+            out = code if out is None else out | (code << (k * bits))
+        del rows
+        self.array = out
+        dr.eval(self.array)
 
     def _fetch(self, idx):
         if self.format != "float16":
