@@ -123,6 +123,10 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     return C, T, taken
 
 
+#: read each segment's value one iteration ahead where the classification allows (tests switch it off)
+READ_AHEAD = True
+
+
 @dr.syntax
 def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
     """One interval [t0, t1] of the rays (unit-cube frame ``a + t b``, world ``o + t d``), composited onto ``acc``."""
@@ -172,14 +176,32 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
             t_start, _ = segments.bounds(j_lo, t0, t1, dt, n, offset)
         v_carried = lookup.eval(a + b * t_start)[0]
 
+    # Read ahead (post-classified without gradients, and physical mode): the next segment's
+    # value is looked up while this one is composited, and carried; its cache misses then
+    # overlap with an iteration's work instead of stalling it (BENCHMARKS.md, issue 19).
+    # The same values in the same arithmetic: the images are equal bit for bit.
+    value_of = None if classify is None else getattr(classify, "from_value", None)
+    ahead = READ_AHEAD and table_lookup is None and (classify is None or value_of is not None)
+
     i = (n - j_hi) if reverse else mi.Float(j_lo)
     i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
+    v_ahead = mi.Float(0.0)
+    if ahead:
+        s, e = segments.bounds(n - 1.0 - i if reverse else i, t0, t1, dt, n, offset)
+        v_ahead = lookup.eval(a + b * (0.5 * (s + e)))[0]
     while dr.hint(active, label="rcq_march"):
         j = n - 1.0 - i if reverse else i
         s, e = segments.bounds(j, t0, t1, dt, n, offset)
         length = e - s
         t_mid = 0.5 * (s + e)
+        v = v_ahead
+        if ahead:
+            i_next = i + 1.0
+            if gap_from is not None:
+                i_next = dr.select(i_next == gap_from, gap_to, i_next)
+            s_next, e_next = segments.bounds(n - 1.0 - i_next if reverse else i_next, t0, t1, dt, n, offset)
+            v_ahead = lookup.eval(a + b * (0.5 * (s_next + e_next)))[0]
         alpha = None  # physical mode has only tau
         if table_lookup is not None:
             v_new = lookup.eval(a + b * (s if reverse else e))[0]
@@ -192,10 +214,14 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
             # its length: exact for a constant value.
             tau = neg_log1m(alpha) * (length / dt)
         elif classify is not None:
-            color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
+            if ahead:
+                color, alpha = value_of(v)
+            else:
+                color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
             tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
         else:
-            tau = dr.maximum(lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (length if corrected else h)
+            tau = dr.maximum(v if ahead else lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (
+                length if corrected else h)
             color = None
             if source is not None:
                 color = source(dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)

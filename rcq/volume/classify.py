@@ -57,6 +57,9 @@ def post_classifier(grid: Grid, opts: RaycastOptions, lights):
         color, alpha = _classify_value(opts.tf, v, g, h)
         return _shade(opts, color, g, V, x, lights), alpha
 
+    if not need_g:
+        # the march may look the value up itself (one sample ahead): unshaded, the TF of v is all
+        classify.from_value = lambda v: _classify_value(opts.tf, v, None, h)
     return classify
 
 

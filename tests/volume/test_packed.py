@@ -169,3 +169,50 @@ def test_too_many_bricked_voxels_is_refused():
     lut = PackedLookup.__new__(PackedLookup)
     with pytest.raises(OptionError, match="32-bit"):
         lut._store(Huge())
+
+
+def _kernel_ops(scene):
+    """Operation count of the largest kernel of one render (Dr.Jit's kernel history)."""
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        img = render(scene)
+        return img, max(k.get("operation_count", 0) for k in dr.kernel_history())
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+
+
+@pytest.mark.parametrize("options", [
+    {"tf": "linear"},
+    {"tf": "linear", "compositing": "back_to_front", "jitter": True},
+    {"tf": "linear", "accumulation_bits": 12, "opacity_correction": False},
+    {"tf": "linear", "empty_space_skipping": False},
+    {"tf": "none"},
+    {"tf": "none", "albedo": 0.7},
+    {"tf": "linear", "shading": "phong"},
+])
+def test_read_ahead_changes_no_pixel(rng, monkeypatch, options):
+    """The march's read-ahead (the next segment's value looked up one iteration early) renders every
+    option's image bit for bit as the plain march does; it is in the kernel where it applies (the
+    kernels differ) and absent where it does not (shaded: the same kernel)."""
+    import rcq.march.march as march
+
+    options = dict(options)
+    albedo = options.pop("albedo", 0.0)
+    data = np.abs(_grid(rng, "float32", shape=(9, 14, 12)))
+    data[:, :, :4] = 0.0  # an empty slab: skipping has gaps to jump
+    integ = {"type": "raycast", "samples_per_voxel": 1.7, **options}
+    if options["tf"] != "none":
+        integ["tf_points"] = "0 0 0 0 0; 0.5 1 0.5 0 0.4; 3 0 0.5 1 0.9"
+    d = grid_scene(data, integrator=integ, res=(16, 16), albedo=albedo, env=[0.3, 0.4, 0.5])
+    d["sun"] = {"type": "directional", "direction": [-0.4, -1.0, -0.6]}
+    scene = mi.load_dict(d)
+    ahead, ops_ahead = _kernel_ops(scene)
+    monkeypatch.setattr(march, "READ_AHEAD", False)
+    plain, ops_plain = _kernel_ops(scene)
+    assert np.abs(plain).max() > 0
+    np.testing.assert_array_equal(ahead, plain)
+    if options.get("shading") == "phong":
+        assert ops_ahead == ops_plain
+    else:
+        assert ops_ahead != ops_plain
