@@ -69,13 +69,17 @@ def test_unused_options_cost_nothing_in_the_kernel():
     # A trilinear lookup is 8 gathers; shading reads the central differences'
     # stencil: the cell's 8 voxels plus 8 beyond it on each side along each
     # axis, 24 more gathers (rcq.volume.lookup), none of them there without it.
-    assert phong["gathers"] - none["gathers"] >= 3 * 8
+    # Unshaded, the march reads ahead (rcq.march.march.READ_AHEAD): its kernel
+    # holds the lookup twice, the first segment's before the loop and the
+    # next one's inside it; shaded, once.
+    loop_none = none["gathers"] - 8
+    assert phong["gathers"] - loop_none >= 3 * 8
     assert none["gathers"] < 3 * 8
     # A 2D TF (value x gradient magnitude) gets its gradient even unshaded:
     # gradients are computed whenever the TF or the shading needs them, so a
     # 2D TF "without gradients" cannot arise.
     levoy = _kernel(scene(tf="levoy", tf_iso=0.5))
-    assert levoy["gathers"] - none["gathers"] >= 3 * 8
+    assert levoy["gathers"] - loop_none >= 3 * 8
     # Physical mode has no colour work; no environment, no background lookup.
     physical = _kernel(scene())
     assert physical["operation_count"] < none["operation_count"]
