@@ -6,9 +6,10 @@ kernel compilation) separately, then seconds per frame (median of the
 later frames) and millions of samples per second (samples actually taken,
 counted by the kernel itself).
 
-In the same process and alternating, frame by frame: the same render with
-main's lookup (:class:`rcq.volume.lookup.DataLookup`, eight gathers)
-swapped in for the packed one (:class:`rcq.volume.packed.PackedLookup`),
+In the same process and alternating, frame by frame: the same render as
+main's march does it (:class:`rcq.volume.lookup.DataLookup` swapped in for
+the bricked :class:`rcq.volume.packed.PackedLookup`, and no read-ahead,
+``rcq.march.march.READ_AHEAD``),
 the loop that only does main's trilinear lookup, and the plain Dr.Jit
 march (benchmarks/baseline.py). Issue 19's goals are the ratios to these.
 
@@ -70,9 +71,6 @@ def main(argv=None) -> int:
     packed_lookup = grid.lookup
     main_lookup = DataLookup(grid.data, args.data_format, wrap=grid.wrap)
     img_packed = np.array(frame())
-    grid.lookup = main_lookup
-    img_main = np.array(frame())
-    grid.lookup = packed_lookup
     lookup_only, lookup_samples = lookup_frame(DataLookup(sphere_density(args.n), "float32"), args.res, 256)
     nearest_only, _ = lookup_frame(DataLookup(sphere_density(args.n), "float32"), args.res, 256, nearest=True)
     plain, base_samples = march_frame(sphere_density(128), args.res, 256)
@@ -80,16 +78,20 @@ def main(argv=None) -> int:
     nearest_only()
     plain()
 
-    def with_lookup(lut):
+    import rcq.march.march as march
+
+    def as_main(fn):
+        """fn run as main's march: its DataLookup and no read-ahead (the kernels are cached)."""
         def run():
-            grid.lookup = lut
+            grid.lookup, march.READ_AHEAD = main_lookup, False
             try:
-                frame()
+                return fn()
             finally:
-                grid.lookup = packed_lookup
+                grid.lookup, march.READ_AHEAD = packed_lookup, True
         return run
 
-    runs = {"packed": frame, "main_lookup": with_lookup(main_lookup), "lookup_only": lookup_only,
+    img_main = np.array(as_main(frame)())
+    runs = {"packed": frame, "main_lookup": as_main(frame), "lookup_only": lookup_only,
             "nearest_only": nearest_only, "plain_march": plain}
     t = {k: [] for k in runs}
     for _ in range(args.frames):  # alternating: the machine's speed drifts
@@ -150,7 +152,7 @@ def main(argv=None) -> int:
           f"{result['msamples_per_s']:.0f} M samples/s; plain Dr.Jit march (128^3, 256 steps) "
           f"{base_rate:.0f} M samples/s in the same run: ratio {vs_plain:.2f}; loops that only "
           f"look the data up: trilinear {ceiling['trilinear']:.0f} (ratio {vs_lookup:.2f}), nearest "
-          f"{ceiling['nearest']:.0f} M samples/s; with main's DataLookup {result['main_lookup_msamples_per_s']:.0f} "
+          f"{ceiling['nearest']:.0f} M samples/s; as main's march {result['main_lookup_msamples_per_s']:.0f} "
           f"M samples/s (packed is {vs_main:.2f}x as fast; image equal: {result['image_equal_to_main_lookup']})")
     save_json(args.json, result)
     return 0
