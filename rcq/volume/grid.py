@@ -30,6 +30,8 @@ class Grid:
     data: np.ndarray = field(repr=False)  # (Z, Y, X) float32
     to_local: np.ndarray = field(repr=False)  # 4x4, world -> unit cube
     scale: float = 1.0  # the medium's sigma_t scale
+    #: the medium's ``scale`` as the scene's ``mi.Float`` with its gradient, when one is asked of it (else None)
+    scale_ad: object = field(default=None, repr=False)
     albedo: float | None = 0.0  # constant albedo, None if not constant
     shape_id: str = ""
     #: what the lookup reads beyond the box: the gridvolume's wrap_mode, read from its lookups
@@ -49,6 +51,7 @@ class Grid:
     #: store the lookup's grid in bricks (:class:`rcq.volume.packed.PackedLookup`: the same values,
     #: fewer cache misses); False: :class:`rcq.volume.lookup.DataLookup`, e.g. to differentiate
     packed: bool = True
+    _rows: object = field(default=None, repr=False)  # row_lookup()'s, when lookup is packed
 
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -81,7 +84,7 @@ class Grid:
         from rcq.volume.lookup import PAD, DataLookup
         from rcq.volume.packed import PackedLookup
 
-        self.lookup = None  # free the old storage before the new one is made
+        self.lookup = self._rows = None  # free the old storage before the new one is made
 
         def adopt(padded):
             # float32: the padded host copy's interior is the data itself, so
@@ -97,6 +100,17 @@ class Grid:
             raise
         self.data_format = data_format
         return self.lookup
+
+    def row_lookup(self):
+        """The lookup as :class:`rcq.volume.lookup.DataLookup` stores it, row by row (what the adjoint's
+        replay by cells indexes): the grid's own when it is one, else one made for it (and kept)."""
+        from rcq.volume.lookup import DataLookup
+
+        if type(self.lookup) is DataLookup:
+            return self.lookup
+        if self._rows is None:
+            self._rows = DataLookup(self.data, self.data_format or "float32", wrap=self.wrap)
+        return self._rows
 
     def stored_data(self) -> np.ndarray:
         """The grid as the lookup stores it, which the float64 twins read: the

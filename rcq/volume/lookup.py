@@ -83,6 +83,14 @@ def _trilinear(fetch, base, w, strides):
     return _lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)
 
 
+def corner_weights(w):
+    """The trilinear weights of a cell's eight corners (x fastest), from the fractions (fx, fy, fz)."""
+    fx, fy, fz = w
+    gx, gy, gz = 1.0 - fx, 1.0 - fy, 1.0 - fz
+    return (gx * gy * gz, fx * gy * gz, gx * fy * gz, fx * fy * gz,
+            gx * gy * fz, fx * gy * fz, gx * fy * fz, fx * fy * fz)
+
+
 def padded_strides(res):
     """Element strides (x, y, z) of a grid of ``res`` = (X, Y, Z) padded by PAD on every side."""
     X, Y, _ = res
@@ -176,6 +184,29 @@ class DataLookup:
             self.array = mi.UInt32(words.view(np.uint32))
             del words
 
+    @classmethod
+    def attached(cls, array, res, wrap: str = "clamp") -> "DataLookup":
+        """The lookup of the scene's own float32 tensor ``array`` (flat, (Z, Y, X)
+        order, as ``mi.traverse`` gives ``sigma_t.data``), kept in the AD graph.
+
+        The padded array is a ``dr.gather`` of ``array`` through the index map of
+        an edge padding (built on the host from indices, not values), so every
+        value and every lookup is the float32 one of the copying constructor, bit
+        for bit, and a gradient that reaches a padded element goes on to the
+        voxel it copies (the gather's adjoint is a scatter-add). Used only when a
+        gradient is asked of the grid: the fast path copies the data instead.
+        """
+        if wrap not in WRAPS:
+            raise OptionError(f"wrap mode must be one of {', '.join(WRAPS)} (got {wrap!r})")
+        X, Y, Z = (int(n) for n in res)
+        index = np.pad(np.arange(X * Y * Z, dtype=np.uint32).reshape(Z, Y, X), PAD, mode="edge").ravel()
+        self = cls.__new__(cls)
+        self.wrap, self.format, self.res = wrap, "float32", (X, Y, Z)
+        self.lo, self.step = 0.0, 1.0
+        self.array = dr.gather(mi.Float, array, mi.UInt32(index))
+        self.strides = padded_strides(self.res)
+        return self
+
     @property
     def _dtype(self):
         return {"float32": np.float32, "float16": np.float16, "uint8": np.uint8}[self.format]
@@ -200,9 +231,12 @@ class DataLookup:
         return enc.astype(np.float64)
 
     # -- kernel -------------------------------------------------------------
+    #: how the adjoint of an attached lookup's gathers scatter-adds (rcq.march.adjoint): Dr.Jit's default
+    reduce_mode = dr.ReduceMode.Auto
+
     def _fetch(self, idx):
         if self.format == "float32":
-            return dr.gather(mi.Float, self.array, idx)
+            return dr.gather(mi.Float, self.array, idx, mode=self.reduce_mode)
         if self.format == "uint8":
             word = dr.gather(mi.UInt32, self.array, idx >> 2)
             code = (word >> ((idx & 3) << 3)) & 0xFF
@@ -264,6 +298,18 @@ class DataLookup:
             return [_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)]
         base, w = self._cell(p)
         return [_trilinear(self._fetch, base, w, self.strides)]
+
+    def cell(self, p):
+        """``(v, base, (fx, fy, fz))``: the value at unit-cube points p (clamped borders, as :meth:`eval`), the
+        base index of its cell in the padded array and the weights; the value's derivative in corner
+        ``CORNERS[k]`` is ``corner_weights(w)[k]`` (nested lerps: d lerp(a, b, t) = (1 - t) da + t db)."""
+        base, w = self._cell(p)
+        return _trilinear(self._fetch, base, w, self.strides), base, w
+
+    def corner_offsets(self):
+        """The eight corners' index offsets from a cell's base, in the order of :func:`corner_weights`."""
+        _, sy, sz = self.strides
+        return (0, 1, sy, sy + 1, sz, sz + 1, sz + sy, sz + sy + 1)
 
     def eval_gradient(self, p):
         """``(v, [dv/du_x, dv/du_y, dv/du_z])``: value and central differences in unit-cube units."""

@@ -81,6 +81,16 @@ class PackedLookup(DataLookup):
     BRICK^3 voxels: the same values bit for bit, fewer cache lines and pages per ray.
     Not for differentiation (the bricks are built on the host)."""
 
+    #: the march may read its values one iteration ahead (rcq.march.march.READ_AHEAD)
+    read_ahead = True
+
+    def cell(self, p):
+        raise NotImplementedError("PackedLookup has no row-by-row cell index: the replay by cells needs "
+                                  "Grid.row_lookup()")
+
+    def corner_offsets(self):
+        raise NotImplementedError("PackedLookup's corners are not constant offsets: use Grid.row_lookup()")
+
     def _store(self, padded: np.ndarray) -> None:
         B = BRICK
         shape = padded.shape  # (Z + 2 PAD, Y + 2 PAD, X + 2 PAD)
