@@ -92,6 +92,9 @@ class PackedLookup(DataLookup):
         raise NotImplementedError("PackedLookup's corners are not constant offsets: use Grid.row_lookup()")
 
     def _store(self, padded: np.ndarray) -> None:
+        if self.filter != "trilinear":
+            raise OptionError(f"PackedLookup reads the trilinear filter only (got filter {self.filter!r}); "
+                              "use DataLookup")
         B = BRICK
         shape = padded.shape  # (Z + 2 PAD, Y + 2 PAD, X + 2 PAD)
         nb = [-(-s // B) for s in shape]
