@@ -121,13 +121,19 @@ def test_half_decode_exhaustive():
 
 
 def test_grid_selects_packed_unless_told(rng):
+    """Bricks for the trilinear filter unless told not to; nearest reads row by row (PackedLookup refuses it)."""
     from rcq.volume.grid import Grid
 
     data = rng.uniform(0, 1, (4, 5, 6)).astype(np.float32)
     g = Grid(data=data.copy(), to_local=np.eye(4))
     assert type(g.store("float32")) is PackedLookup
+    assert type(g.row_lookup()) is DataLookup
     g.packed = False
     assert type(g.store("uint8")) is DataLookup
+    g.packed, g.filter = True, "nearest"
+    assert type(g.store("float32")) is DataLookup
+    with pytest.raises(OptionError, match="trilinear"):
+        PackedLookup(data, "float32", filter="nearest")
 
 
 @pytest.mark.parametrize("options", [
@@ -167,6 +173,7 @@ def test_too_many_bricked_voxels_is_refused():
         shape = (1700, 1700, 1700)
 
     lut = PackedLookup.__new__(PackedLookup)
+    lut.filter = "trilinear"
     with pytest.raises(OptionError, match="32-bit"):
         lut._store(Huge())
 
