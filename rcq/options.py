@@ -144,6 +144,13 @@ OPTIONS: tuple[Option, ...] = (
            "false: every sample gets the opacity of a whole voxel length whatever the step (the error the "
            "report's section 3.3 corrects; for demonstrations)"),
     Option("opacity_aov", "boolean", False, "also output the volume's opacity 1 - T as a channel after R, G, B"),
+    Option("error_target", "float", 0.0,
+           "0 = the uniform rate `samples_per_voxel`; > 0: the largest error of a pixel against the converged "
+           "image, in output units (1/255 = one 8-bit LSB): each ray's step is chosen from a bound on the "
+           "quadrature error summed over the 8^3-voxel blocks it crosses (`rcq.march.adaptive`), between "
+           "h/64 and h/`samples_per_voxel`; `order=\"post\"` with a `linear` or `window` TF, or physical "
+           "mode without scattering; refused with `pre`, `preintegrated`, `levoy` and opacity_correction=false",
+           lo=1e-6, hi=1.0, zero="uniform", affects=frozenset({"skip"})),
 )
 
 BY_NAME = {o.name: o for o in OPTIONS}
@@ -409,6 +416,16 @@ class RaycastOptions:
             if getattr(o.tf, "needs_gradient", False) or o.shading != "none":
                 raise OptionError("raycast: order='preintegrated' tabulates a 1D TF of the value only: it "
                                   "takes neither a 2D TF (levoy) nor shading")
+        if o.error_target > 0.0:
+            why = ("order='pre' (the bound needs the TF of the value)" if o.order == "pre" else
+                   "order='preintegrated' (its table holds one step length)" if o.order == "preintegrated" else
+                   "tf='levoy' (a 2D TF: the bound needs a TF of the value only)"
+                   if getattr(o.tf, "needs_gradient", False) else
+                   "opacity_correction=false (every sample weighs one voxel length whatever the step)"
+                   if not o.opacity_correction else "")
+            if why:
+                raise OptionError(f"raycast: 'error_target' chooses the step from a bound on the quadrature "
+                                  f"error of order='post' or physical mode; it cannot be used with {why}")
         if o.termination >= 1.0:
             raise OptionError("raycast: 'termination' must be below 1 (1 would stop every ray at once)")
 

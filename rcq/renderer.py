@@ -16,8 +16,10 @@ import warnings
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from rcq.errors import OptionError, SceneError
+from rcq.march.adaptive import block_rates
 from rcq.march.extent import medium_intervals, shape_is_grid_box
 from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march
@@ -84,7 +86,14 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
         source = make_source(grid, lights, scatter[0], scatter[1],
                              dr.opaque(mi.Float, grid.voxel_length / f_shadow))
     skipper = None
-    if opts.empty_space_skipping and grid.wrap == "clamp":  # the block bounds assume clamped borders
+    if opts.error_target > 0.0:
+        if grid.wrap != "clamp":
+            raise SceneError(f"error_target bounds the error from per-block data ranges taken with clamped "
+                             f"borders; this gridvolume's wrap_mode is {grid.wrap!r}: use wrap_mode='clamp'")
+        # the block walk sums the error bound (rcq.march.adaptive); its flags skip only where skipping is on
+        key = opts.key("skip") + inputs + ("rates, skipping" if opts.empty_space_skipping else "rates")
+        skipper = caches["skip"].get(key, lambda: _rated_skipper(grid, opts, rgba, table))
+    elif opts.empty_space_skipping and grid.wrap == "clamp":  # the block bounds assume clamped borders
         key = opts.key("skip") + inputs + (opts.key("table") if table is not None else "")
         skipper = caches["skip"].get(
             key, lambda: Skipper(empty_blocks(grid, opts, classified=rgba, table=table), grid.resolution))
@@ -94,6 +103,17 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     with_color = classify is not None or table is not None or source is not None
     comp = composite.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination, with_color)
     return MarchPlan(grid, opts, comp, classify=classify, table=table, source=source, skipper=skipper)
+
+
+def _rated_skipper(grid: Grid, opts: RaycastOptions, rgba, table) -> Skipper:
+    """The block walk of ``error_target``: the bound's per-block rates, and the skipping flags
+    where ``empty_space_skipping`` is on (off: every block walked, none skipped)."""
+    rates = block_rates(grid, opts)
+    skips = opts.empty_space_skipping
+    empty = empty_blocks(grid, opts, classified=rgba, table=table) if skips else np.zeros(rates.shape[:3], bool)
+    rated = Skipper(empty, grid.resolution, rates=rates)
+    rated.skips = skips and rated.fraction > 0.0
+    return rated
 
 
 class VolumeRenderer:

@@ -36,8 +36,9 @@ import drjit as dr
 import mitsuba as mi
 
 from rcq.march import segments
+from rcq.march.adaptive import F_MAX, step_length
 from rcq.march.intervals import local_ray
-from rcq.march.skip import Skipper, visit_range
+from rcq.march.skip import Skipper, occupied_interval, visit_range
 from rcq.optics.opacity import neg_log1m, segment_opacity_f64
 from rcq.options import RaycastOptions
 from rcq.volume.grid import Grid
@@ -71,6 +72,8 @@ def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool
     F64 = dr.float64_array_t(mi.Float)
     if preintegrated:
         r_whole, inv_length = F64(1.0), 1.0 / F64(dt)
+    elif corrected and opts.error_target > 0.0:  # the ray's own step: r = dt / h
+        r_whole, inv_length = F64(dt) * dr.opaque(F64, 1.0 / h), dr.opaque(F64, 1.0 / h)
     elif corrected:
         r_whole, inv_length = dr.opaque(F64, 1.0 / opts.samples_per_voxel), dr.opaque(F64, 1.0 / h)
     else:
@@ -123,13 +126,25 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     return C, T, taken
 
 
+def _step(plan: MarchPlan, a, b, t0, t1, active):
+    """``(dt, 1/dt, walked)``: the uniform step h/f, or with ``error_target`` each ray's own from
+    the bound the block walk sums (:mod:`rcq.march.adaptive`; ``walked``: the walk's times for
+    :func:`visit_range`, else None)."""
+    h, opts = plan.grid.voxel_length, plan.opts
+    if plan.skipper is None or plan.skipper.rates is None:
+        return dr.opaque(mi.Float, h / opts.samples_per_voxel), dr.opaque(mi.Float, opts.samples_per_voxel / h), None
+    *walked, sum_a, sum_b = occupied_interval(plan.skipper, a, b, t0, t1, active, rates=True)
+    dt = step_length(sum_a, sum_b, dr.opaque(mi.Float, opts.error_target), dr.opaque(mi.Float, h / F_MAX),
+                     dr.opaque(mi.Float, h / opts.samples_per_voxel), xp=dr)
+    return dt, dr.rcp(dt), walked
+
+
 @dr.syntax
 def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
     """One interval [t0, t1] of the rays (unit-cube frame ``a + t b``, world ``o + t d``), composited onto ``acc``."""
     grid, opts = plan.grid, plan.opts
     h = grid.voxel_length
-    dt = dr.opaque(mi.Float, h / opts.samples_per_voxel)
-    inv_dt = dr.opaque(mi.Float, opts.samples_per_voxel / h)
+    dt, inv_dt, walked = _step(plan, a, b, t0, t1, active)
     inv_h = dr.opaque(mi.Float, 1.0 / h)
     # Without opacity correction every sample weighs as a whole voxel length.
     corrected = opts.opacity_correction
@@ -155,11 +170,11 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
     # Segments to visit: j_lo <= j < j_hi, less a gap that the visit order i
     # (j = i front to back, n - 1 - i back to front) jumps from gap_from to gap_to.
     j_lo, j_hi, gap_from, gap_to = mi.Float(0.0), n, None, None
-    if plan.skipper is not None:
+    if plan.skipper is not None and plan.skipper.skips:
         # pre-integrated segments carry their end value: no jumps
         j_lo, j_hi, gap_from, gap_to, active = visit_range(
             plan.skipper, a, b, t0, t1, inv_dt, offset, n, active, reverse=reverse,
-            jump_gap=table_lookup is None)
+            jump_gap=table_lookup is None, walked=walked)
 
     # Pre-integration reads the data at segment ends; the end shared with the
     # previous segment is carried: the front end front to back (from segment

@@ -37,6 +37,8 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
     t1 = np.minimum(t_far, maxt)
     active = hit & (t1 > t0)
     dt = voxel_length / opts.samples_per_voxel
+    if opts.error_target > 0.0:
+        dt = adaptive_step_ref(grid, opts, a, b, np.where(active, t0, 0.0), np.where(active, t1, 0.0), active)
     n = np.where(active, segments.count(np.where(active, t0, 0.0), np.where(active, t1, 0.0), dt, xp=segments.NUMPY),
                  0).astype(np.int64)
     N = o.shape[0]
@@ -68,6 +70,48 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
         tau_acc = tau_acc + tau
         live = live & (i + 1 < n) & (tau_acc < tau_stop)
     return (None if opts.tf is None else C), T
+
+
+def adaptive_step_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active):
+    """Each ray's step under ``error_target``, in float64, by a block walk of its own.
+
+    The rule of :func:`rcq.march.skip.occupied_interval` (the block a quarter
+    of the shortest voxel crossing past t, left at its nearest exit plane)
+    summing the bound of :func:`rcq.march.adaptive.block_rates`, weighted by
+    the largest transmittance, and solved for the step as its docstring says.
+    """
+    from rcq.march.adaptive import F_MAX, block_rates
+    from rcq.march.skip import BLOCK
+
+    rates = block_rates(grid, opts)  # (BZ, BY, BX, 5): the bound's inputs, like the TF
+    res = np.array(grid.resolution, np.float64)
+    nb = np.array(rates.shape[2::-1])  # (BX, BY, BZ)
+    N = a.shape[0]
+    with np.errstate(divide="ignore"):
+        inv = np.where(b != 0.0, 1.0 / np.where(b != 0.0, b, 1.0), 0.0)
+        nudge = 0.25 / np.max(np.abs(b) * res, axis=1)
+    t = t0.copy()
+    A, B, tau = np.zeros(N), np.zeros(N), np.zeros(N)
+    live = active & (t < t1)
+    while live.any():
+        p = a + b * np.minimum(t + nudge, t1)[:, None]
+        blk = np.clip(np.floor(np.nan_to_num(p * res / BLOCK, nan=0.0)), 0, nb - 1)
+        plane = np.minimum((blk + (b > 0)) * (BLOCK / res), 1.0)
+        t_axis = np.where(b != 0.0, (plane - a) * inv, np.inf)
+        t_exit = np.maximum(t_axis.min(axis=1), t + nudge)
+        L = np.minimum(t_exit, t1) - t
+        bx, by, bz = blk.astype(np.int64).T
+        r = rates[bz, by, bx]
+        w = np.where(L > 0.5 * nudge, np.exp(-tau), 0.0)  # no sliver under an eighth of a voxel
+        A = np.where(live, A + w * (r[:, 0] * L + r[:, 1]), A)
+        B = np.where(live, B + w * (r[:, 2] * L + r[:, 3]), B)
+        tau = np.where(live, tau + r[:, 4] * L, tau)
+        t = np.where(live, t_exit, t)
+        live &= t < t1
+    eps, h = opts.error_target, grid.voxel_length
+    with np.errstate(divide="ignore"):
+        step = 2.0 * eps / (B + np.sqrt(B * B + 4.0 * eps * A))
+    return np.clip(step, h / F_MAX, h / opts.samples_per_voxel)
 
 
 def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str):

@@ -138,12 +138,16 @@ class Skipper:
     distances.
     """
 
-    def __init__(self, empty: np.ndarray, resolution, k: int = BLOCK):
+    def __init__(self, empty: np.ndarray, resolution, k: int = BLOCK, rates: np.ndarray | None = None):
         self.k = k
         self.nb = empty.shape[::-1]  # (BX, BY, BZ)
         self.res = resolution  # (X, Y, Z)
         self.flags = mi.Float(empty.astype(np.float32).ravel())
         self.fraction = float(empty.mean())
+        #: whether the march skips by the flags (False: the walk only sums ``rates``)
+        self.skips = self.fraction > 0.0
+        #: per block (a_L, a_1, b_L, b_1) of :func:`rcq.march.adaptive.block_rates`, or None
+        self.rates = None if rates is None else mi.Float(np.asarray(rates, np.float32).ravel())
 
     def for_ray(self, a, b):
         """A callable ``step(p) -> (empty, t)`` for the rays ``a + t b`` (unit-cube frame).
@@ -167,19 +171,20 @@ class Skipper:
             blk = [dr.floor(p[i] * ax[4]) for i, ax in enumerate(per_axis)]
             blk = [dr.minimum(dr.select(v > 0.0, v, 0.0), ax[5]) for v, ax in zip(blk, per_axis, strict=True)]
             bx, by, bz = (mi.UInt32(v) for v in blk)
-            empty = dr.gather(mi.Float, flags, (bz * nb[1] + by) * nb[0] + bx) > 0.5
+            index = (bz * nb[1] + by) * nb[0] + bx
+            empty = dr.gather(mi.Float, flags, index) > 0.5
             t = None
             for i, (flat, inv, side, size, _, _) in enumerate(per_axis):
                 plane = dr.minimum((blk[i] + side) * size, 1.0)
                 t_i = dr.select(flat, dr.inf, (plane - a[i]) * inv)
                 t = t_i if t is None else dr.minimum(t, t_i)
-            return empty, t
+            return empty, t, index
 
         return step
 
 
 @dr.syntax
-def occupied_interval(skipper: "Skipper", a, b, t0, t1, active):
+def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = False):
     """Where each ray's non-empty blocks begin and end, and its largest gap between them.
 
     Returns ``(t_first, t_last, gap_start, gap_end)``: the ray enters its
@@ -197,6 +202,13 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active):
     trilinear stencils of all points up to half a voxel outside it
     (:func:`_block_extrema`), so a sliver next to an empty block holds no
     opacity.
+
+    ``rates``: also return ``(A, B)``, the sums over the blocks crossed of
+    ``w (a_L L + a_1)`` and ``w (b_L L + b_1)`` (``skipper.rates``, L the
+    length of [t0, t1] in the block, w = exp(-sum kappa_min L) over the
+    blocks before): the ray's error bound is ``A l^2 + B l`` at step l
+    (:mod:`rcq.march.adaptive`). The walk's steps do not depend on the
+    flags, so the sums are the same with skipping on or off.
     """
     step = skipper.for_ray(a, b)
     res = skipper.res
@@ -209,10 +221,23 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active):
     gap_start = dr.full(mi.Float, dr.inf, width)
     gap_end = dr.full(mi.Float, dr.inf, width)
     run_end = dr.full(mi.Float, dr.inf, width)  # where the current run of empty blocks began
+    sum_a = dr.zeros(mi.Float, width)
+    sum_b = dr.zeros(mi.Float, width)
+    tau_lo = dr.zeros(mi.Float, width)
+    table = skipper.rates if rates else None
     live = mi.Bool(active)
     while live:
-        empty, t_exit = step(a + b * dr.minimum(t + nudge, t1))
+        empty, t_exit, index = step(a + b * dr.minimum(t + nudge, t1))
         t_exit = dr.maximum(t_exit, t + nudge)
+        if table is not None:
+            length = dr.minimum(t_exit, t1) - t
+            base = index * 5
+            # the largest transmittance the ray can have here; nothing for a sliver under
+            # an eighth of a voxel (a block left at t1 within rounding, by one walk and not another)
+            w = dr.select(length > 0.5 * nudge, dr.exp(-tau_lo), 0.0)
+            sum_a += w * dr.fma(dr.gather(mi.Float, table, base), length, dr.gather(mi.Float, table, base + 1))
+            sum_b += w * dr.fma(dr.gather(mi.Float, table, base + 2), length, dr.gather(mi.Float, table, base + 3))
+            tau_lo += dr.gather(mi.Float, table, base + 4) * length
         seen = first < dr.inf
         # An empty run between two non-empty blocks ends here: keep the longest.
         closes = ~empty & seen & (run_end < dr.inf)
@@ -224,10 +249,12 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active):
         last = dr.select(~empty, dr.maximum(t_exit, last), last)
         t = t_exit
         live &= t < t1
-    return first, last, gap_start, gap_end
+    out = (first, last, gap_start, gap_end)
+    return (out + (sum_a, sum_b)) if rates else out
 
 
-def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, reverse: bool, jump_gap: bool):
+def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, reverse: bool, jump_gap: bool,
+                walked=None):
     """The segments the march visits: ``(j_lo, j_hi, gap_from, gap_to, active)``.
 
     Segment j (:mod:`rcq.march.segments`) spans ``[t0 - offset + j dt, + dt]``
@@ -240,8 +267,12 @@ def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, re
     segment units x; float32 rounding misplaces x by about 1e-7 x, and the
     margin ``1e-6 |x| + 0.01`` moves every bound by more than that towards
     visiting more, so no segment that holds opacity is dropped.
+
+    ``walked``: the first four results of :func:`occupied_interval` when the
+    caller has walked already (the error target needs the walk's sums first).
     """
-    t_first, t_last, g_start, g_end = occupied_interval(skipper, a, b, t0, t1, active)
+    t_first, t_last, g_start, g_end = walked if walked is not None else occupied_interval(
+        skipper, a, b, t0, t1, active)
 
     def x_of(t):
         x = (t - t0 + offset) * inv_dt

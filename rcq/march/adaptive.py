@@ -1,0 +1,271 @@
+r"""The step from an error target: a bound on the quadrature error, per block.
+
+With ``error_target`` :math:`\varepsilon > 0` each ray gets its own step
+:math:`\ell` (one value per ray, uniform along it, so the segment layout of
+:mod:`rcq.march.segments`, the opacity correction by each segment's length,
+jitter, both orders, fixed point and skipping stay as they are): the largest
+:math:`\ell` whose error bound, summed over the blocks of
+:data:`rcq.march.skip.BLOCK`:sup:`3` voxels the ray crosses, stays below
+:math:`\varepsilon`. The block walk of :mod:`rcq.march.skip` (no samples)
+sums it; this module computes the per-block coefficients on the host.
+
+**From a segment's errors to the pixel.** The march replaces the emission
+:math:`g = c\,\kappa` and the extinction :math:`\kappa` on a segment of
+length :math:`\ell` by their midpoint values (the exact solution for a
+constant field). The composite :math:`C = \sum_j c_j (1 - e^{-\tau_j})
+\prod_{i<j} e^{-\tau_i}` has :math:`\partial C/\partial \tau_j = T_j
+e^{-\tau_j}(c_j - C_{>j})`, and :math:`0 \le c_j, C_{>j} \le c_{\max}`, so
+:math:`|\partial C / \partial \tau_j| \le c_{\max}`; to first order in the
+errors
+
+.. math::
+
+    |\Delta C| \le \sum_j \big(E_j[g] + c_{\max} E_j[\kappa]\big), \qquad
+    E_j[\varphi] = \Big|\int_{s_j}^{e_j} \varphi\,dt - \ell\,\varphi(t_{mid})\Big|,
+
+with :math:`c_{\max}` the TF's largest colour (1 in physical mode, where the
+output is T: :math:`|\Delta T| \le \sum_j |\Delta\tau_j|`).
+
+**One segment.** :math:`\varphi(t) = \varphi(v(t))`, v the trilinear
+interpolant along the ray. In a block, let :math:`|v'| \le G`,
+:math:`|v''| \le H` inside a cell, :math:`|\varphi'| \le K_1`,
+:math:`|\varphi''| \le K_2` over the block's value range. Then
+
+* a segment inside one cell and one TF piece (Taylor at the midpoint):
+  :math:`E \le \ell^3 \max|(\varphi\circ v)''|/24 \le \ell^3 (K_2 G^2 + K_1 H)/24`;
+* a kink of :math:`\varphi\circ v` with slope jump :math:`\sigma` in the
+  segment: :math:`E \le \sigma \ell^2/8` (worst case: the kink at the
+  midpoint, :math:`f = \sigma \max(t - t_k, 0)`); at a cell face
+  :math:`v'` jumps by at most 2G, so :math:`\sigma \le 2 G K_1`; at a TF
+  node of slope jump :math:`\Delta K_1`, :math:`\sigma \le \Delta K_1 G`;
+* a jump J of :math:`\varphi` (the window TF's edges): :math:`E \le J\ell/2`
+  (the midpoint takes one side).
+
+Along a ray of length L in a block there are :math:`\le L/\ell + 1`
+segments, :math:`\le N_c L` cell faces (:math:`N_c = \sum_i r_i`, r_i the
+voxels per world unit along axis i) and, since v is a cubic in t inside a
+cell, at most :math:`3 (N_c L + 1)` crossings of each TF node. So the
+block adds :math:`a\,\ell^2 + b\,\ell` with
+
+.. math::
+
+    a = L\Big(\frac{K_2 G^2 + K_1 H}{24} + \frac{N_c G K_1}{4}
+        + \frac{3 N_c G\,\Delta K_1}{8}\Big) + \frac{3 G\,\Delta K_1}{8},
+    \qquad b = \frac{3}{2}(N_c L + 1)\,J,
+
+(:func:`block_rates` holds the four coefficients of L and of 1; the walk
+sums :math:`A = \sum a`, :math:`B = \sum b`), and the ray's step is the root
+of :math:`A\ell^2 + B\ell = \varepsilon`, :math:`\ell = 2\varepsilon/(B +
+\sqrt{B^2 + 4A\varepsilon})`, clamped to :math:`[h/64,\ h/f]` (f =
+``samples_per_voxel``; below h/64 the target is not guaranteed).
+
+**The block's bounds.** The trilinear derivative along axis i inside a cell
+interpolates the cell's four edge differences :math:`\Delta_i v`, so
+:math:`|v'| \le G = \sum_i r_i \max|\Delta_i v|`; the pure second
+derivatives vanish and :math:`|v''| \le H = 2\sum_{i<j} r_i r_j
+\max|\Delta_i\Delta_j v|`, the maxima over the voxels a block's samples
+read (the stencil of :func:`rcq.march.skip._block_extrema`). On a TF piece
+:math:`\alpha = \alpha_0 + s(v - v_0)` the extinction :math:`\kappa =
+-\ln(1-\alpha)/h` has :math:`\kappa' = s/((1-\alpha)h)`, :math:`\kappa'' =
+s^2/((1-\alpha)^2 h)`, largest where :math:`\alpha` is (an end of the
+piece's overlap with the block's range); :math:`g = c\kappa` has
+:math:`|g'| \le |c'|\kappa + c|\kappa'|` and :math:`|g''| \le 2|c'\kappa'| +
+c|\kappa''|` (c is linear on the piece); the coefficients are taken per
+colour channel and the largest kept.
+
+**Where it is conservative:** the sum of absolute errors ignores the
+attenuation :math:`T_j` in front of each segment and every cancellation
+between segments; each segment is charged the worst derivative of its
+block; cell faces and TF nodes are counted as often as a line can cross
+them; the colour's optical-depth factor uses the TF's largest colour.
+**Where it is not a bound:** it is first order in the errors (fine at
+the small errors it is used for); a segment straddling a block face is
+charged by the parts in each block; the walk's nudge (a quarter voxel)
+gives a sliver of a block to its neighbour, whose stencil covers it, and
+a sliver shorter than an eighth of a voxel adds nothing (so that the
+float32 walk and its float64 twin agree where a block is left at the
+ray's end within rounding); the clamp at h/64; shading (the lighting's variation inside a segment is not
+bounded) and single scattering's source are not covered; opacities are
+capped at :math:`1 - 10^{-6}` (an opaque segment hides what follows).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rcq.march.skip import BLOCK, _block_extrema, data_bounds
+from rcq.volume.grid import Grid
+
+#: the finest step: h / F_MAX
+F_MAX = 64.0
+_ALPHA_CAP = 1.0 - 1e-6
+
+
+def _max_abs_diff(data: np.ndarray, axes, k: int) -> np.ndarray:
+    """Per block, the largest |forward difference| along ``axes`` over the block's stencil."""
+    d = np.asarray(data, np.float64)
+    for ax in axes:
+        d = np.diff(d, axis=ax)
+        pad = [(0, 0)] * 3
+        pad[ax] = (0, 1)
+        d = np.pad(d, pad, mode="edge")  # one more edge: conservative, and the shape of the grid again
+    _, mx = _block_extrema(np.abs(d), k)
+    return mx
+
+
+def derivative_bounds(grid: Grid, k: int = BLOCK):
+    """``(G, H, Nc)``: per block, the bounds on |v'| and |v''| along any unit world direction, and the
+    cell faces per world unit (see the module docstring)."""
+    key = ("deriv", k)
+    if key not in grid.block_bounds:
+        data = grid.stored_data()
+        M = np.asarray(grid.to_local, np.float64)[:3, :3]
+        # voxels per world unit along the grid's axis i: |row i of to_local| * res_i
+        r = np.linalg.norm(M, axis=1) * np.array(grid.resolution, np.float64)
+        ax = {0: 2, 1: 1, 2: 0}  # grid axis x, y, z -> array axis of (Z, Y, X)
+        G = sum(r[i] * _max_abs_diff(data, (ax[i],), k) for i in range(3))
+        H = sum(2.0 * r[i] * r[j] * _max_abs_diff(data, (ax[i], ax[j]), k)
+                for i in range(3) for j in range(i + 1, 3))
+        # across a face normal to axis i only the derivative along i jumps, by a second difference
+        F = sum(r[i] ** 2 * _max_abs_diff(data, (ax[i], ax[i]), k) for i in range(3))
+        grid.block_bounds[key] = (G, H, F, float(r.sum()))
+    return grid.block_bounds[key]
+
+
+def _tf_pieces(tf, top: float):
+    """The TF as nodes: ``(x (K,), left (K, 4), right (K, 4), cmax, linear_kappa)``: (r, g, b, alpha)
+    just below and above each node (equal where the TF is continuous), the largest colour, and
+    whether the fourth column is kappa itself (physical mode) rather than an opacity.
+
+    Physical mode (``tf`` None, values v s): kappa = max(v s, 0), no emission, colour factor 1
+    (the output is T); ``top`` is the largest v s, where the last node goes.
+    """
+    if tf is None:
+        top = max(float(top), 0.0) + 1.0
+        x = np.array([0.0, top])
+        vals = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, top]])
+        return x, vals, vals, 1.0, True
+    kind = getattr(tf, "kind", None)
+    if kind == "linear":
+        x = tf.points[:, 0].copy()
+        left = right = tf.points[:, 1:].copy()
+    elif kind == "window":
+        x = np.array([tf.lo, tf.hi])
+        out = np.r_[tf.outside_color, 0.0]
+        ins = np.r_[tf.color, tf.alpha]
+        left, right = np.array([out, ins]), np.array([ins, out])
+    else:
+        raise ValueError(f"error_target: no error bound for a {kind!r} transfer function")
+    cmax = float(max(left[:, :3].max(), right[:, :3].max()))
+    return x, left, right, cmax, False
+
+
+def _piece_bounds(x, left, right, cmax, mn, mx, h, linear_kappa):
+    """Per block (arrays like ``mn``): ``(K1, K2, dK1, J)`` for the combined functional
+    g_c + cmax kappa, the largest over the colour channels c."""
+    K = len(x)
+    shape = mn.shape
+    K1 = np.zeros(shape)
+    K2 = np.zeros(shape)
+    dK1 = np.zeros(shape)
+    J = np.zeros(shape)
+
+    def kap(a):  # alpha -> kappa, kappa', kappa'' factors
+        if linear_kappa:
+            return a, np.ones_like(a), np.zeros_like(a)
+        one_m = 1.0 - np.minimum(a, _ALPHA_CAP)
+        return -np.log(one_m) / h, 1.0 / (one_m * h), 1.0 / (one_m ** 2 * h)
+
+    slopes = []  # per piece p in [x_p, x_p+1]: (rgb slope (3,), alpha slope)
+    for p in range(K - 1):
+        s = (left[p + 1] - right[p]) / (x[p + 1] - x[p])
+        slopes.append(s)
+        lo = np.maximum(x[p], mn)
+        hi = np.minimum(x[p + 1], mx)
+        valid = lo <= hi
+        a_lo = right[p, 3] + s[3] * (lo - x[p])
+        a_hi = right[p, 3] + s[3] * (hi - x[p])
+        kmax, f1, f2 = kap(np.maximum(a_lo, a_hi))
+        k1 = np.abs(s[3]) * f1  # |kappa'| (per unit value)
+        k2 = s[3] ** 2 * f2 if not linear_kappa else np.zeros(shape)
+        for c in range(3):
+            c_lo = right[p, c] + s[c] * (lo - x[p])
+            c_hi = right[p, c] + s[c] * (hi - x[p])
+            cm = np.maximum(np.abs(c_lo), np.abs(c_hi))
+            g1 = np.abs(s[c]) * kmax + cm * k1
+            g2 = 2.0 * np.abs(s[c]) * k1 + cm * k2
+            K1 = np.where(valid, np.maximum(K1, g1 + cmax * k1), K1)
+            K2 = np.where(valid, np.maximum(K2, g2 + cmax * k2), K2)
+    zero = np.zeros(4)
+    for q in range(K):
+        inside = (mn <= x[q]) & (x[q] <= mx)
+        s_l = slopes[q - 1] if q > 0 else zero
+        s_r = slopes[q] if q < K - 1 else zero
+        kl, fl, _ = kap(np.array(left[q, 3]))
+        kr, fr, _ = kap(np.array(right[q, 3]))
+        kp_l, kp_r = s_l[3] * fl, s_r[3] * fr  # kappa' on either side
+        for c in range(3):
+            gp_l = s_l[c] * kl + left[q, c] * kp_l
+            gp_r = s_r[c] * kr + right[q, c] * kp_r
+            jump = abs(right[q, c] * kr - left[q, c] * kl) + cmax * abs(kr - kl)
+            kink = abs(gp_r - gp_l) + cmax * abs(kp_r - kp_l)
+            dK1 = np.where(inside, np.maximum(dK1, kink), dK1)
+            J = np.where(inside, np.maximum(J, jump), J)
+    return K1, K2, dK1, J
+
+
+def _min_kappa(x, left, right, mn, mx, h, linear_kappa):
+    """Per block, the smallest extinction the TF takes over [mn, mx] (kappa is monotone in alpha,
+    and alpha is linear between the nodes: the least of the range's ends and the nodes inside)."""
+    a_lo = np.interp(mn, x, right[:, 3] if len(x) == 1 else _continuous(x, left, right, mn))
+    a_hi = np.interp(mx, x, _continuous(x, left, right, mx))
+    a = np.minimum(a_lo, a_hi)
+    for q in range(len(x)):
+        inside = (mn <= x[q]) & (x[q] <= mx)
+        a = np.where(inside, np.minimum(a, min(left[q, 3], right[q, 3])), a)
+    if linear_kappa:
+        return np.maximum(a, 0.0)
+    return -np.log1p(-np.minimum(a, _ALPHA_CAP)) / h
+
+
+def _continuous(x, left, right, v):
+    """The opacity column for interpolating at v (the TF is continuous at every node but a jump's:
+    there the smaller side is taken)."""
+    return np.minimum(left[:, 3], right[:, 3])
+
+
+def block_rates(grid: Grid, opts, k: int = BLOCK) -> np.ndarray:
+    """(BZ, BY, BX, 5) float64: per block the coefficients ``(a_L, a_1, b_L, b_1, kappa_min)``, so that
+    a ray crossing the block over a length L adds ``w ((a_L L + a_1) l^2 + (b_L L + b_1) l)`` to the
+    bound on its pixel's error at step l, w = exp(-sum of kappa_min L over the blocks before it), the
+    largest transmittance the ray can have at the block (the module docstring derives them)."""
+    h = grid.voxel_length
+    stored = grid.lookup.stored if grid.lookup is not None else (lambda v: np.asarray(v, np.float64))
+    mn, mx = (np.asarray(stored(m), np.float64) for m in data_bounds(grid, k))
+    G, H, F, Nc = derivative_bounds(grid, k)
+    if opts.tf is None:  # physical: kappa = max(v s, 0), so work in v s
+        s = grid.scale
+        mn, mx, G, H, F = mn * s, mx * s, G * abs(s), H * abs(s), F * abs(s)
+        mn, mx = np.minimum(mn, mx), np.maximum(mn, mx)
+    # a margin of a few float32 ulps of the interpolation (as for the empty flags)
+    margin = 5e-7 * np.maximum(np.abs(mx), np.abs(mn))
+    mn, mx = mn - margin, mx + margin
+    x, left, right, cmax, linear_kappa = _tf_pieces(opts.tf, float(mx.max(initial=0.0)))
+    K1, K2, dK1, J = _piece_bounds(x, left, right, cmax, mn, mx, h, linear_kappa)
+    out = np.empty(mn.shape + (5,))
+    out[..., 4] = _min_kappa(x, left, right, mn, mx, h, linear_kappa)
+    out[..., 0] = (K2 * G ** 2 + K1 * H) / 24.0 + F * K1 / 8.0 + 3.0 * Nc * G * dK1 / 8.0
+    out[..., 1] = 3.0 * G * dK1 / 8.0
+    out[..., 2] = 1.5 * Nc * J
+    out[..., 3] = 1.5 * J
+    return out
+
+
+def step_length(A, B, eps: float, l_min: float, l_max: float, xp=np):
+    r"""The largest l with :math:`A l^2 + B l \le \varepsilon`, clamped to ``[l_min, l_max]``.
+
+    :math:`2\varepsilon / (B + \sqrt{B^2 + 4 A \varepsilon})` (no cancellation); A = B = 0 gives +inf,
+    clamped to ``l_max``. ``xp``: NumPy or Dr.Jit.
+    """
+    root = 2.0 * eps / (B + xp.sqrt(B * B + 4.0 * eps * A))
+    return xp.minimum(xp.maximum(root, l_min), l_max)

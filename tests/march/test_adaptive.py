@@ -1,0 +1,188 @@
+"""error_target: each ray's step from the bound on its quadrature error (rcq.march.adaptive)."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.errors import OptionError
+from rcq.io.scene import load_scene, render
+from rcq.march.adaptive import block_rates, derivative_bounds, step_length
+from rcq.march.intervals import local_ray
+from rcq.march.march import march
+from rcq.march.march_ref import adaptive_step_ref, march_ref
+from rcq.march.skip import BLOCK
+from rcq.optics.transfer import LinearTF, WindowTF
+from rcq.options import RaycastOptions
+from rcq.renderer import make_plan
+from rcq.volume.grid import find_grid, trilinear_ref
+from tests.conftest import grid_scene, scene_path
+
+LSB = 1.0 / 255.0
+
+
+def _rays(rng, n, grid):
+    centre = (grid.to_world @ np.array([0.5, 0.5, 0.5, 1.0]))[:3]
+    o = rng.normal(size=(n, 3))
+    o = centre + 3.0 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = centre + rng.uniform(-0.6, 0.6, (n, 3)) - o
+    return o, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def _grid(rng, shape=(20, 19, 23)):
+    # smooth blobs (so that the bound asks for steps between h/64 and h) and a zero corner
+    z, y, x = np.meshgrid(*(np.linspace(0, 1, s) for s in shape), indexing="ij")
+    c = rng.uniform(0.3, 0.7, 3)
+    data = np.exp(-((x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2) / 0.05)
+    data[:6, :6, :6] = 0.0
+    T4 = mi.ScalarTransform4f().rotate(rng.normal(size=3).tolist(), float(rng.uniform(0, 90)))
+    return find_grid(mi.load_dict(grid_scene(data.astype(np.float32), to_world=T4, scale=3.0)))
+
+
+def _march(grid, opts, o, d, jitter=None):
+    C, T, steps = march(make_plan(grid, opts), mi.Point3f(*o.T.astype(np.float32)),
+                        mi.Vector3f(*d.T.astype(np.float32)), mi.Float(np.inf), True, jitter=jitter)
+    return (None if C is None else np.array(C, np.float64).T), np.array(T, np.float64), np.array(steps)
+
+
+TFS = {
+    "physical": None,
+    "linear": LinearTF([[0.0, 0, 0, 0, 0], [0.3, 0.2, 0.5, 0.9, 0.05], [0.7, 1.0, 0.6, 0.2, 0.4],
+                        [1.0, 1.0, 1.0, 1.0, 0.8]]),
+    "window": WindowTF(0.4, 0.6, color=(1, 0.5, 0.2), alpha=0.3),
+}
+
+
+@pytest.mark.parametrize("mode", sorted(TFS))
+def test_step_sequence_matches_the_float64_twin(rng, mode):
+    # The twin walks the blocks in float64 on its own and solves for the step;
+    # the kernel's step shows in its sample count n = ceil((t1 - t0) / dt).
+    grid = _grid(rng)
+    eps = float(rng.choice([0.25, 1.0, 4.0])) * LSB
+    opts = RaycastOptions(tf=TFS[mode], termination=0.0, error_target=eps, samples_per_voxel=0.5,
+                          empty_space_skipping=False)
+    o, d = _rays(rng, 1500, grid)
+    C, T, steps = _march(grid, opts, o, d)
+    # The twin's walk on the kernel's own float32 ray (its transform is checked elsewhere), so
+    # that what differs is the walk and the solve: float32 against float64.
+    ak, bk, hit, tn, tf = local_ray(grid.to_local, mi.Point3f(*o.T.astype(np.float32)),
+                                    mi.Vector3f(*d.T.astype(np.float32)))
+    a, b = (np.array(v, np.float64).T for v in (ak, bk))
+    t0, t1 = np.maximum(np.array(tn, np.float64), 0.0), np.array(tf, np.float64)
+    active = np.array(hit) & (t1 > t0)
+    dt = adaptive_step_ref(grid, opts, a, b, np.where(active, t0, 0), np.where(active, t1, 0), active)
+    h = grid.voxel_length
+    assert dt[active].min() < 0.9 * dt[active].max()  # the steps differ between rays
+    assert h / 64 <= dt[active].min() and dt[active].max() <= 2 * h
+    n_ref = np.where(active, np.ceil((t1 - t0) / dt), 0)
+    assert np.mean(np.abs(steps - n_ref) > 1) < 0.002  # float32 against float64 at a ceil
+    assert np.all(np.abs(steps - n_ref) <= 1e-3 * n_ref + 1)
+    C_ref, T_ref = march_ref(grid, opts, o, d)
+    tol = 2e-4 if mode != "window" else 1e-3
+    assert np.quantile(np.abs(T - T_ref), 0.99) < tol
+    if C is not None:
+        assert np.quantile(np.abs(C - C_ref).max(axis=1), 0.99) < tol
+
+
+@pytest.mark.parametrize("options", [
+    {},
+    {"compositing": "back_to_front"},
+    {"accumulation_bits": 12},
+    {"jitter": True},
+    {"shading": "phong"},
+])
+def test_skipping_changes_no_bit_with_error_target(options):
+    scene = load_scene(scene_path("iso.xml"), res="40")
+    r = scene.integrator().renderer
+    r.count_samples = True
+    scene.integrator().set_options(error_target=LSB, samples_per_voxel=0.5, **options)
+    out = {}
+    for skip in (False, True):
+        r.set_options(empty_space_skipping=skip)
+        out[skip] = (np.array(render(scene, seed=2)), float(dr.sum(r.last_steps)[0]))
+    assert np.array_equal(out[False][0], out[True][0])
+    assert out[True][1] < 0.8 * out[False][1]
+
+
+@pytest.mark.parametrize("eps_lsb", [4.0, 1.0])
+def test_target_met_against_the_converged_image(eps_lsb):
+    scene = load_scene(scene_path("demo.xml"), res="32", spp="1")
+    r = scene.integrator().renderer
+    r.set_options(samples_per_voxel=64.0)
+    ref = np.array(render(scene, seed=1))
+    r.set_options(samples_per_voxel=0.5, error_target=eps_lsb * LSB)
+    img = np.array(render(scene, seed=1))
+    assert np.abs(img - ref).max() <= eps_lsb * LSB
+    # the check can fail: the uniform rate of the coarsest step misses the target
+    r.set_options(samples_per_voxel=0.5, error_target=0.0)
+    assert np.abs(np.array(render(scene, seed=1)) - ref).max() > eps_lsb * LSB
+
+
+def test_derivative_bounds_hold_inside_each_block(rng):
+    # |v'| <= G and |v''| <= H along random unit world directions at random
+    # points of each block (finite differences of the float64 trilinear twin,
+    # inside one cell: points away from the cell faces).
+    data = rng.uniform(0, 1, (12, 17, 9)).astype(np.float32)
+    T4 = mi.ScalarTransform4f().scale([1.0, 0.7, 1.3])
+    grid = find_grid(mi.load_dict(grid_scene(data, to_world=T4)))
+    G, H, F, _ = derivative_bounds(grid)
+    res = np.array(grid.resolution, np.float64)
+    M = grid.to_local[:3, :3]
+    n = 20000
+    vox = rng.uniform(0, 1, (n, 3)) * (res - 1)  # voxel centres at integers: cells [i, i + 1)
+    vox = np.floor(vox) + rng.uniform(0.2, 0.8, (n, 3))
+    u = (vox + 0.5) / res
+    w = rng.normal(size=(n, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    du = w @ M.T  # unit-cube displacement per world unit
+    e = 1e-3 / np.max(np.abs(du) * res, axis=1, keepdims=True)
+    f = [trilinear_ref(data.astype(np.float64), u + k * e * du) for k in (-1, 0, 1)]
+    d1 = np.abs(f[2] - f[0]) / (2 * e[:, 0])
+    d2 = np.abs(f[2] - 2 * f[1] + f[0]) / e[:, 0] ** 2
+    blk = np.floor(vox / BLOCK).astype(int)
+    idx = (blk[:, 2], blk[:, 1], blk[:, 0])
+    assert np.all(d1 <= G[idx] * (1 + 1e-6) + 1e-9)
+    assert np.all(d2 <= H[idx] * (1 + 1e-3) + 1e-3)
+    assert np.quantile(d1 / G[idx], 0.999) > 0.3  # and G is not absurdly loose
+
+
+def test_step_length_solves_the_quadratic():
+    A = np.array([0.0, 1e4, 0.0, 3.0, 0.0])
+    B = np.array([0.0, 0.0, 2.0, 5.0, 0.0])
+    l = step_length(A, B, 1e-2, 1e-6, 1.0)
+    assert l[0] == 1.0 and l[4] == 1.0  # no error at any step: the largest
+    assert np.isclose(l[1], 1e-3) and np.isclose(l[2], 5e-3)
+    assert np.isclose(3.0 * l[3] ** 2 + 5.0 * l[3], 1e-2)
+    assert step_length(np.array([1e12]), np.array([0.0]), 1e-2, 1e-3, 1.0)[0] == 1e-3  # clamped
+
+
+def test_zero_rates_where_the_tf_is_flat(rng):
+    # A constant TF over a block's range makes no quadrature error there.
+    data = np.zeros((16, 16, 16), np.float32)
+    data[9:, :, :] = rng.uniform(0.5, 1.0, (7, 16, 16))  # block 0 reads voxels 0 to 8: all 0
+    grid = find_grid(mi.load_dict(grid_scene(data)))
+    tf = LinearTF([[0.0, 0.5, 0.5, 0.5, 0.2], [0.1, 0.5, 0.5, 0.5, 0.2], [0.4, 1, 1, 1, 0.7]])
+    rates = block_rates(grid, RaycastOptions(tf=tf, error_target=LSB))
+    assert np.all(rates[0, :, :, :4] == 0.0) and np.all(rates[1, :, :, 0] > 0.0)
+    assert np.allclose(rates[0, ..., 4], -np.log1p(-0.2) / grid.voxel_length)
+
+
+@pytest.mark.parametrize("bad", [
+    {"order": "pre"}, {"order": "preintegrated"}, {"opacity_correction": False},
+    {"tf": "levoy", "tf_iso": 0.5},
+])
+def test_refused_where_there_is_no_bound(bad):
+    with pytest.raises(OptionError, match="error_target"):
+        RaycastOptions(tf=bad.pop("tf", "window"), tf_lo=0.2, tf_hi=0.5, error_target=LSB, **bad) \
+            if "tf_iso" not in bad else RaycastOptions(error_target=LSB, **bad)
+
+
+def test_uniform_rate_keeps_the_walk_out_of_the_kernel():
+    scene = load_scene(scene_path("iso.xml"), res="16")
+    plan = scene.integrator().renderer.plan(scene) if hasattr(scene.integrator().renderer, "plan") else None
+    opts = RaycastOptions(tf="window", tf_lo=0.2, tf_hi=0.5)
+    assert opts.error_target == 0.0
+    grid = find_grid(scene)
+    assert make_plan(grid, opts).skipper.rates is None
+    assert make_plan(grid, opts.with_(error_target=LSB)).skipper.rates is not None
+    del plan
