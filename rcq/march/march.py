@@ -176,6 +176,11 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
             plan.skipper, a, b, t0, t1, inv_dt, offset, n, active, reverse=reverse,
             jump_gap=table_lookup is None, walked=walked)
 
+    # Every other empty block: a per-sample jump over the rest of the block the next segment begins in.
+    jump = None
+    if plan.skipper is not None and plan.skipper.skips and plan.skipper.per_sample and table_lookup is None:
+        jump = plan.skipper.jumper(a, b, t0, t1, inv_dt, offset, n, reverse=reverse)
+
     # Pre-integration reads the data at segment ends; the end shared with the
     # previous segment is carried: the front end front to back (from segment
     # j_lo's start), the back end back to front (from segment j_hi - 1's end).
@@ -219,6 +224,8 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
         i += 1.0
         if gap_from is not None:
             i = dr.select(i == gap_from, gap_to, i)
+        if jump is not None:
+            i = jump(i)
         active &= i < i_end
         if stop:
             active &= comp.alive(acc)

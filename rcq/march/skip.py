@@ -149,6 +149,47 @@ class Skipper:
         #: per block (a_L, a_1, b_L, b_1) of :func:`rcq.march.adaptive.block_rates`, or None
         self.rates = None if rates is None else mi.Float(np.asarray(rates, np.float32).ravel())
 
+    #: also jump, at every sample, over the rest of an empty block that the next segment starts in
+    #: (:meth:`jumper`); False: only the walk's leading, trailing and longest empty runs
+    per_sample = True
+
+    def jumper(self, a, b, t0, t1, inv_dt, offset, n, *, reverse: bool):
+        """A callable ``jump(i) -> i``: the visit counter past the segments that lie wholly in the
+        empty block where segment i begins (in the march's direction), or ``i`` itself.
+
+        The block is found a nudge (a quarter of the shortest voxel crossing, as in
+        :func:`occupied_interval`) into the segment, and left at its exit plane ``t_x``
+        (front to back; back to front, the ray ``a - t b`` is walked): segments up to ``t_x``
+        hold no opacity (the block's bounds cover its stencil half a voxel beyond it, so also
+        the nudge's sliver), so the march need not take them. Times become segment units as in
+        :func:`visit_range`, with its margin towards visiting more.
+        """
+        res = self.res
+        crossings = dr.maximum(dr.maximum(dr.abs(b[0]) * res[0], dr.abs(b[1]) * res[1]), dr.abs(b[2]) * res[2])
+        nudge = 0.25 * dr.rcp(crossings)
+        step = self.for_ray(a, -b if reverse else b)
+        dt = dr.rcp(inv_dt)
+
+        def x_of(t):
+            x = (t - t0 + offset) * inv_dt
+            return x, dr.fma(dr.abs(x), 1e-6, 0.01)
+
+        def jump(i):
+            j = (n - 1.0 - i) if reverse else i
+            # where segment j begins in the march's direction: its start front to back, its end back to front
+            edge = dr.select(j > 0.0, dr.fma(j, dt, t0) - offset, t0) if not reverse else dr.select(
+                j + 1.0 >= n, t1, dr.fma(j + 1.0, dt, t0) - offset)
+            probe = dr.minimum(edge + nudge, t1) if not reverse else dr.maximum(edge - nudge, t0)
+            empty, t_x, _ = step(a + b * probe)
+            x, m = x_of(-t_x if reverse else t_x)
+            if reverse:
+                to = n - dr.ceil(x + m)  # segments from ceil(x + m) up start after t_x
+            else:
+                to = dr.floor(x - m)  # segments below it end before t_x
+            return dr.select(empty & (to > i), to, i)
+
+        return jump
+
     def for_ray(self, a, b):
         """A callable ``step(p) -> (empty, t)`` for the rays ``a + t b`` (unit-cube frame).
 
