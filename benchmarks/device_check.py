@@ -78,7 +78,11 @@ def main(argv=None) -> int:
     small = sphere_density(48)
     ok = True
     for integ in ({"order": "post"}, {"order": "post", "shading": "phong"}, {"order": "pre", "interpolation": "goss"},
-                  {"order": "preintegrated"}, {"order": "post", "accumulation_bits": 12}):
+                  {"order": "preintegrated"}, {"order": "post", "accumulation_bits": 12},
+                  # error_target (issue 19): each ray's step from the block walk's bound
+                  {"order": "post", "error_target": 1.0 / 255.0, "samples_per_voxel": 0.5},
+                  {"order": "post", "error_target": 1.0 / 255.0, "compositing": "back_to_front",
+                   "empty_space_skipping": False}):
         _, _, _, ref = _render("llvm_ad_rgb", small, 32, **integ)
         _, _, _, img = _render(args.variant, small, 32, **integ)
         err = float(abs(img - ref).max())
@@ -102,6 +106,25 @@ def main(argv=None) -> int:
                                "frame_s": med, "fps": 1.0 / med, "frame_s_all": times})
         print(f"{args.variant} {n}^3 at {res}^2, post, {shading}: first frame {first:.2f} s, "
               f"then {med * 1e3:.1f} ms/frame = {1.0 / med:.1f} frames/s", flush=True)
+    # issue 19: error_target's frame time beside f = 2, and the per-sample jumps over every empty block
+    from rcq.march.skip import Skipper
+
+    for label, integ in (("f=2", {}), ("error_target 1 LSB", {"error_target": 1.0 / 255.0,
+                                                              "samples_per_voxel": 0.5})):
+        for per_sample in (False, True):
+            Skipper.per_sample = per_sample
+            _, frame, first, _ = _render(args.variant, data, res, **integ)
+            times = []
+            for _ in range(max(3, args.frames // 2)):
+                t0 = time.perf_counter()
+                frame()
+                times.append(time.perf_counter() - t0)
+            med = statistics.median(times)
+            out["timings"].append({"grid": n, "image": res, "case": label, "per_sample_jumps": per_sample,
+                                   "first_frame_s": first, "frame_s": med})
+            print(f"{args.variant} {n}^3 at {res}^2, {label}, per-sample jumps {per_sample}: "
+                  f"{med * 1e3:.1f} ms/frame", flush=True)
+    Skipper.per_sample = False
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(out, fh, indent=2)

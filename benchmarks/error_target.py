@@ -70,6 +70,71 @@ def scenes(res: int):
     return out
 
 
+def run_scene(name, scene, targets, frames, rows):
+    """The reference, the uniform search and the adaptive renders of one scene; appends to ``rows``
+    and returns the uniform curve ``[(f, max error LSB, M samples, seconds)]``."""
+    import drjit as dr
+
+    from rcq.io.scene import render
+
+    r = scene.integrator().renderer
+    r.count_samples = True
+
+    def shot(**opts):
+        r.set_options(**opts)
+        t = time.perf_counter()
+        img = np.array(render(scene, seed=1))[..., :3].astype(np.float64)
+        return img, time.perf_counter() - t, float(dr.sum(r.last_steps)[0])
+
+    ref, t_ref, n_ref = shot(samples_per_voxel=64.0, error_target=0.0)
+    errs = {}
+
+    def uniform(f):
+        if f not in errs:
+            img, t, n = shot(samples_per_voxel=f, error_target=0.0)
+            errs[f] = (float(np.abs(img - ref).max()), float(np.sqrt(np.mean((img - ref) ** 2))), n, t)
+        return errs[f]
+
+    for f in (0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0):  # the curve of the chart
+        uniform(f)
+    for eps in targets:
+        tgt = eps * LSB
+        lo, hi = math.log(0.5), math.log(64.0)
+        if uniform(0.5)[0] <= tgt:
+            hi = lo
+        for _ in range(8):  # cheapest f with max error <= target (errors fall with f)
+            if hi - lo < 1e-3:
+                break
+            mid = 0.5 * (lo + hi)
+            if uniform(round(math.exp(mid), 4))[0] <= tgt:
+                hi = mid
+            else:
+                lo = mid
+        f_uni = round(math.exp(hi), 4)
+        uniform(f_uni)
+        ad_img, _, ad_n = shot(samples_per_voxel=0.5, error_target=tgt)  # warm-up (kernel, rates)
+        t_ad, t_uni = [], []
+        for _ in range(frames):  # alternated
+            _, t, _ = shot(samples_per_voxel=0.5, error_target=tgt)
+            t_ad.append(t)
+            _, t, _ = shot(samples_per_voxel=f_uni, error_target=0.0)
+            t_uni.append(t)
+        row = {"scene": name, "target_lsb": eps,
+               "adaptive": {"max_lsb": float(np.abs(ad_img - ref).max()) / LSB,
+                            "rmse_lsb": float(np.sqrt(np.mean((ad_img - ref) ** 2))) / LSB,
+                            "msamples": ad_n / 1e6, "seconds": statistics.median(t_ad)},
+               "uniform": {"f": f_uni, "max_lsb": errs[f_uni][0] / LSB, "rmse_lsb": errs[f_uni][1] / LSB,
+                           "msamples": errs[f_uni][2] / 1e6, "seconds": statistics.median(t_uni)}}
+        row["met"] = row["adaptive"]["max_lsb"] <= eps
+        row["speedup"] = row["uniform"]["seconds"] / row["adaptive"]["seconds"]
+        rows.append(row)
+        a, u = row["adaptive"], row["uniform"]
+        print(f"{name:5s} {eps:5.2f} LSB: adaptive max {a['max_lsb']:.3f} rmse {a['rmse_lsb']:.3f} "
+              f"{a['msamples']:.1f} M {a['seconds']:.3f} s | uniform f={u['f']:.3g} max {u['max_lsb']:.3f} "
+              f"{u['msamples']:.1f} M {u['seconds']:.3f} s | speed-up {row['speedup']:.2f}", flush=True)
+    return sorted((f, e[0] / LSB, e[2] / 1e6, e[3]) for f, e in errs.items())
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--res", type=int, default=128)
@@ -80,74 +145,16 @@ def main(argv=None) -> int:
     ap.add_argument("--png", default="error_target.png")
     args = ap.parse_args(argv)
 
-    import drjit as dr
 
     import rcq
 
     rcq.set_variant("llvm_ad_rgb")
-    from rcq.io.scene import render
 
     targets = [float(t) for t in args.targets.split(",")]
     rows, curves = [], {}
     for name, scene in scenes(args.res):
-        if name not in args.scenes.split(","):
-            continue
-        r = scene.integrator().renderer
-        r.count_samples = True
-
-        def shot(**opts):
-            r.set_options(**opts)
-            t = time.perf_counter()
-            img = np.array(render(scene, seed=1))[..., :3].astype(np.float64)
-            return img, time.perf_counter() - t, float(dr.sum(r.last_steps)[0])
-
-        ref, t_ref, n_ref = shot(samples_per_voxel=64.0, error_target=0.0)
-        errs = {}
-
-        def uniform(f):
-            if f not in errs:
-                img, t, n = shot(samples_per_voxel=f, error_target=0.0)
-                errs[f] = (float(np.abs(img - ref).max()), float(np.sqrt(np.mean((img - ref) ** 2))), n, t)
-            return errs[f]
-
-        for f in (0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0):  # the curve of the chart
-            uniform(f)
-        for eps in targets:
-            tgt = eps * LSB
-            lo, hi = math.log(0.5), math.log(64.0)
-            if uniform(0.5)[0] <= tgt:
-                hi = lo
-            for _ in range(8):  # cheapest f with max error <= target (errors fall with f)
-                if hi - lo < 1e-3:
-                    break
-                mid = 0.5 * (lo + hi)
-                if uniform(round(math.exp(mid), 4))[0] <= tgt:
-                    hi = mid
-                else:
-                    lo = mid
-            f_uni = round(math.exp(hi), 4)
-            uniform(f_uni)
-            ad_img, _, ad_n = shot(samples_per_voxel=0.5, error_target=tgt)  # warm-up (kernel, rates)
-            t_ad, t_uni = [], []
-            for _ in range(args.frames):  # alternated
-                _, t, _ = shot(samples_per_voxel=0.5, error_target=tgt)
-                t_ad.append(t)
-                _, t, _ = shot(samples_per_voxel=f_uni, error_target=0.0)
-                t_uni.append(t)
-            row = {"scene": name, "target_lsb": eps,
-                   "adaptive": {"max_lsb": float(np.abs(ad_img - ref).max()) / LSB,
-                                "rmse_lsb": float(np.sqrt(np.mean((ad_img - ref) ** 2))) / LSB,
-                                "msamples": ad_n / 1e6, "seconds": statistics.median(t_ad)},
-                   "uniform": {"f": f_uni, "max_lsb": errs[f_uni][0] / LSB, "rmse_lsb": errs[f_uni][1] / LSB,
-                               "msamples": errs[f_uni][2] / 1e6, "seconds": statistics.median(t_uni)}}
-            row["met"] = row["adaptive"]["max_lsb"] <= eps
-            row["speedup"] = row["uniform"]["seconds"] / row["adaptive"]["seconds"]
-            rows.append(row)
-            a, u = row["adaptive"], row["uniform"]
-            print(f"{name:5s} {eps:5.2f} LSB: adaptive max {a['max_lsb']:.3f} rmse {a['rmse_lsb']:.3f} "
-                  f"{a['msamples']:.1f} M {a['seconds']:.3f} s | uniform f={u['f']:.3g} max {u['max_lsb']:.3f} "
-                  f"{u['msamples']:.1f} M {u['seconds']:.3f} s | speed-up {row['speedup']:.2f}", flush=True)
-        curves[name] = sorted((f, e[0] / LSB, e[2] / 1e6, e[3]) for f, e in errs.items())
+        if name in args.scenes.split(","):
+            curves[name] = run_scene(name, scene, targets, args.frames, rows)
     result = {"machine": machine(), "rev": git_rev(), "res": args.res, "rows": rows, "uniform_curves": curves}
     save_json(args.json, result)
     if args.png:

@@ -150,8 +150,10 @@ class Skipper:
         self.rates = None if rates is None else mi.Float(np.asarray(rates, np.float32).ravel())
 
     #: also jump, at every sample, over the rest of an empty block that the next segment starts in
-    #: (:meth:`jumper`); False: only the walk's leading, trailing and longest empty runs
-    per_sample = True
+    #: (:meth:`jumper`); False: only the walk's leading, trailing and longest empty runs. Off: on
+    #: the scaling spheres, the demo, the MNI scan and 40 sparse balls it saved 1 to 9 % of the
+    #: samples and cost 3 to 25 % more time (its block lookup at every sample; BENCHMARKS.md).
+    per_sample = False
 
     def jumper(self, a, b, t0, t1, inv_dt, offset, n, *, reverse: bool):
         """A callable ``jump(i) -> i``: the visit counter past the segments that lie wholly in the

@@ -120,3 +120,33 @@ def test_walk_and_gap_bounds_are_tight_enough(rng, options):
     skipped, n_skip = _render(scene, True)
     assert np.array_equal(full, skipped)
     assert n_skip < 0.8 * n_full
+
+
+@pytest.mark.parametrize("options", [{}, {"compositing": "back_to_front"}, {"accumulation_bits": 12},
+                                     {"jitter": True}])
+def test_per_sample_jumps_change_no_bit_and_skip_every_gap(rng, monkeypatch, options):
+    # Three slabs across the view: two interior gaps; the walk jumps only the
+    # longer, the per-sample jump both. Random values inside the slabs.
+    from rcq.march.skip import Skipper
+
+    data = np.zeros((64, 16, 16), np.float32)
+    for z0 in (4, 30, 52):
+        data[z0:z0 + 6] = rng.uniform(0.2, 1.0, (6, 16, 16))
+    sensor = {"type": "orthographic",
+              "to_world": mi.ScalarTransform4f().look_at(origin=[0.05, 0.1, 5], target=[0, 0, 0], up=[0, 1, 0])
+              @ mi.ScalarTransform4f().scale([0.5, 0.5, 1]),
+              "film": {"type": "hdrfilm", "width": 24, "height": 24, "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": 1}}
+    scene = mi.load_dict(grid_scene(data, sensor=sensor, env=[1, 1, 1], integrator={
+        "type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 0.1 0.2 0.4 0.9 0.05; 1 1 0.8 0.3 0.3",
+        "termination": 0.0}))
+    scene.integrator().set_options(**options)
+    out = {}
+    for name, skip, per_sample in (("off", False, False), ("walk", True, False), ("every", True, True)):
+        monkeypatch.setattr(Skipper, "per_sample", per_sample)
+        out[name] = _render(scene, skip)
+    assert np.array_equal(out["off"][0], out["walk"][0]) and np.array_equal(out["off"][0], out["every"][0])
+    # Blocks of 8 along z, each reading one voxel beyond: the slabs make blocks 0, 1 | 3, 4 | 6, 7
+    # non-empty, 2 and 5 empty (equal gaps). The walk takes 7 of the 8 blocks, the jumps 6: 6/7.
+    assert out["every"][1] < 0.9 * out["walk"][1]
+    assert out["walk"][1] < 0.95 * out["off"][1]
