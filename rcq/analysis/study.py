@@ -242,6 +242,45 @@ class Study:
                      "Thin-window torus; each segment integrated between its end values (Engel et al. 2001).",
                      [(name, "")], {"rates": rates, "rmse": curves})
 
+    def error_target(self):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        res, lsb = self.res, 1.0 / 255.0
+        rates = [0.5, 1, 2, 4, 8] if self.quick else [0.5, 1, 2, 4, 8, 16]
+        ref = _img("demo.xml", f=64, res=res, spp=1, shading="none")
+
+        def timed(**opts):
+            t = time.perf_counter()
+            img = _img("demo.xml", res=res, spp=1, shading="none", **opts)
+            return float(np.abs(img - ref)[..., :3].max()) / lsb, time.perf_counter() - t
+
+        uniform = [timed(f=f) for f in rates]
+        targets = [4.0, 1.0, 0.25]
+        adaptive = [timed(f=0.5, options={"error_target": t * lsb}) for t in targets]
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        ax.loglog([max(e, 1e-3) for e, _ in uniform], [t for _, t in uniform], "o-", label="uniform f")
+        ax.loglog([max(e, 1e-3) for e, _ in adaptive], [t for _, t in adaptive], "s-", label="error_target")
+        ax.set_xlabel("max error against f = 64 (LSB)")
+        ax.set_ylabel("seconds per frame")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+        name = "error_target.png"
+        fig.tight_layout()
+        fig.savefig(os.path.join(self.out, name), dpi=100)
+        plt.close(fig)
+        self.section("error_target", "Beyond the report: an error target instead of a rate",
+                     "Demo scene, unshaded. error_target chooses each ray's step from a bound on its "
+                     "quadrature error (rcq.march.adaptive); targets 4, 1 and 0.25 LSB against uniform f.",
+                     [(name, "time against max error (first frames: compile time included)")],
+                     {"rates": rates, "uniform": uniform, "targets_lsb": targets, "adaptive": adaptive})
+        met = all(e <= t for (e, _), t in zip(adaptive, targets, strict=True))
+        self.claim("(beyond the report) error_target keeps the image within its target",
+                   ", ".join(f"{t:g} LSB: {e:.3g}" for (e, _), t in zip(adaptive, targets, strict=True)),
+                   "yes" if met else "no")
+
     def volpath(self):
         from rcq.analysis.compare import run_compare
 
@@ -314,11 +353,12 @@ def render_html(results: dict) -> str:
     return "\n".join(parts)
 
 
-SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration", "volpath")
+SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration",
+            "error_target", "volpath")
 #: The bundled scenes each section renders (their content and their files' content enter its key).
 SECTION_SCENES = {"sampling": ("iso.xml",), "thin_window": ("layers.xml",), "view": ("layers.xml",),
                   "precision": ("fog.xml",), "selfocc": ("selfocc.xml",), "real_volume": ("mni.xml",),
-                  "preintegration": ("iso.xml",), "volpath": ("absorb.xml",)}
+                  "preintegration": ("iso.xml",), "error_target": ("demo.xml",), "volpath": ("absorb.xml",)}
 
 
 def section_key(name: str, quick: bool) -> dict:
