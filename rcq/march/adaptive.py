@@ -267,5 +267,6 @@ def step_length(A, B, eps: float, l_min: float, l_max: float, xp=np):
     :math:`2\varepsilon / (B + \sqrt{B^2 + 4 A \varepsilon})` (no cancellation); A = B = 0 gives +inf,
     clamped to ``l_max``. ``xp``: NumPy or Dr.Jit.
     """
-    root = 2.0 * eps / (B + xp.sqrt(B * B + 4.0 * eps * A))
+    with np.errstate(divide="ignore"):  # A = B = 0: +inf, then l_max (no effect on Dr.Jit arrays)
+        root = 2.0 * eps / (B + xp.sqrt(B * B + 4.0 * eps * A))
     return xp.minimum(xp.maximum(root, l_min), l_max)

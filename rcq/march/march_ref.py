@@ -78,9 +78,21 @@ def adaptive_step_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active):
     The rule of :func:`rcq.march.skip.occupied_interval` (the block a quarter
     of the shortest voxel crossing past t, left at its nearest exit plane)
     summing the bound of :func:`rcq.march.adaptive.block_rates`, weighted by
-    the largest transmittance, and solved for the step as its docstring says.
+    the largest transmittance (:func:`bound_sums_ref`), and solved for the
+    step as its docstring says.
     """
-    from rcq.march.adaptive import F_MAX, block_rates
+    from rcq.march.adaptive import F_MAX
+
+    A, B = bound_sums_ref(grid, opts, a, b, t0, t1, active)
+    eps, h = opts.error_target, grid.voxel_length
+    with np.errstate(divide="ignore"):
+        step = 2.0 * eps / (B + np.sqrt(B * B + 4.0 * eps * A))
+    return np.clip(step, h / F_MAX, h / opts.samples_per_voxel)
+
+
+def bound_sums_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active):
+    """``(A, B)`` per ray: the error bound is ``A l^2 + B l`` at step l (float64 block walk)."""
+    from rcq.march.adaptive import block_rates
     from rcq.march.skip import BLOCK
 
     rates = block_rates(grid, opts)  # (BZ, BY, BX, 5): the bound's inputs, like the TF
@@ -108,10 +120,7 @@ def adaptive_step_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active):
         tau = np.where(live, tau + r[:, 4] * L, tau)
         t = np.where(live, t_exit, t)
         live &= t < t1
-    eps, h = opts.error_target, grid.voxel_length
-    with np.errstate(divide="ignore"):
-        step = 2.0 * eps / (B + np.sqrt(B * B + 4.0 * eps * A))
-    return np.clip(step, h / F_MAX, h / opts.samples_per_voxel)
+    return A, B
 
 
 def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str):

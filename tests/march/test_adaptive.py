@@ -186,3 +186,40 @@ def test_uniform_rate_keeps_the_walk_out_of_the_kernel():
     assert make_plan(grid, opts).skipper.rates is None
     assert make_plan(grid, opts.with_(error_target=LSB)).skipper.rates is not None
     del plan
+
+
+@pytest.mark.parametrize("mode", sorted(TFS))
+def test_bound_holds_against_the_float64_twin(rng, mode):
+    # The bound itself, not only its use: on random rays through a random
+    # smooth grid, the float64 twin's error at step l against its own
+    # converged result (l_fine = h/64) stays below A l^2 + B l, plus the
+    # bound at l_fine for the reference's own error. Steps from 2h down.
+    grid = _grid(rng)
+    opts = RaycastOptions(tf=TFS[mode], termination=0.0)
+    o, d = _rays(rng, 400, grid)
+    M = grid.to_local
+    a, b = o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T
+    from rcq.march.intervals import unit_box_interval_ref
+    from rcq.march.march_ref import bound_sums_ref
+    hit, tn, tf = unit_box_interval_ref(a, b)
+    t0, t1 = np.maximum(tn, 0.0), tf
+    active = hit & (t1 > t0)
+    A, B = bound_sums_ref(grid, opts, a, b, np.where(active, t0, 0), np.where(active, t1, 0), active)
+    h = grid.voxel_length
+
+    def out(f):
+        C, T = march_ref(grid, opts.with_(samples_per_voxel=f), o, d)
+        return T[:, None] if C is None else C
+
+    ref = out(64.0)
+    fine = A * (h / 64) ** 2 + B * (h / 64)
+    worst = 0.0
+    for f in (0.5, 1.0, 2.0, 4.0):
+        l = h / f
+        err = np.abs(out(f) - ref).max(axis=1)
+        bound = A * l * l + B * l + fine
+        assert np.all(err <= bound + 1e-12), np.max(err - bound)
+        worst = max(worst, float(np.max(err / np.maximum(bound, 1e-30))))
+    # a bound 10^4 times smaller would fail: the check has errors to check (the bound is
+    # 130 to 4000 times the largest error here: it is worst case)
+    assert worst > 1e-4

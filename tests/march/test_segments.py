@@ -71,3 +71,21 @@ def test_kernel_and_float64_cut_the_same_way(rng):
     live = j < n
     assert np.allclose(np.array(s_dr)[live], s[live], atol=1e-5) and np.allclose(np.array(e_dr)[live], e[live],
                                                                                   atol=1e-5)
+
+
+def test_a_step_per_ray():
+    # error_target gives each ray its own dt (an array): ray 0 cuts [1, 2.25] at 0.5 (3
+    # segments, the last 0.25 long), ray 1 cuts [0, 1] at 0.375 with offset 0.125 (cuts at
+    # -0.125 + 0.375 j: n = ceil(1.125 / 0.375) = 3; segments [0, 0.25], [0.25, 0.625], [0.625, 1]).
+    t0, t1 = [1.0, 0.0], [2.25, 1.0]
+    dt, off = [0.5, 0.375], [0.0, 0.125]
+    expected = [[(1.0, 1.5), (1.5, 2.0), (2.0, 2.25)], [(0.0, 0.25), (0.25, 0.625), (0.625, 1.0)]]
+    n = segments.count(mi.Float(t0), mi.Float(t1), mi.Float(dt), mi.Float(off))
+    n_np = segments.count(np.array(t0), np.array(t1), np.array(dt), np.array(off), xp=segments.NUMPY)
+    assert list(n) == [3.0, 3.0] and list(n_np) == [3.0, 3.0]
+    for j in range(3):
+        s, e = segments.bounds(mi.Float(j), mi.Float(t0), mi.Float(t1), mi.Float(dt), n, mi.Float(off))
+        s_np, e_np = segments.bounds(np.float64(j), np.array(t0), np.array(t1), np.array(dt), n_np,
+                                     np.array(off), xp=segments.NUMPY)
+        for r in range(2):
+            assert (s[r], e[r]) == expected[r][j] == (s_np[r], e_np[r])  # exact in binary
