@@ -44,6 +44,7 @@ CHANGED = {
     "shadow_samples_per_voxel": (1.0, {}),
     "opacity_correction": (False, {}),
     "opacity_aov": (True, {}),
+    "error_target": (1.0 / 255.0, {}),
 }
 
 
