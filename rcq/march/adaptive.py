@@ -116,7 +116,7 @@ def _max_abs_diff(data: np.ndarray, axes, k: int) -> np.ndarray:
 def derivative_bounds(grid: Grid, k: int = BLOCK):
     """``(G, H, Nc)``: per block, the bounds on |v'| and |v''| along any unit world direction, and the
     cell faces per world unit (see the module docstring)."""
-    key = ("deriv", k)
+    key = ("deriv", k, grid.data_format)  # of the stored values: rounding moves differences
     if key not in grid.block_bounds:
         data = grid.stored_data()
         M = np.asarray(grid.to_local, np.float64)[:3, :3]

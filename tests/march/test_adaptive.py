@@ -223,3 +223,41 @@ def test_bound_holds_against_the_float64_twin(rng, mode):
     # a bound 10^4 times smaller would fail: the check has errors to check (the bound is
     # 130 to 4000 times the largest error here: it is worst case)
     assert worst > 1e-4
+
+
+def test_fixed_point_and_back_to_front_follow_the_rays_own_step():
+    # Fixed point codes each segment's opacity with r = dt / h of the ray's own step (a wrong r,
+    # e.g. 1/f, would show at once); back to front composites the same segments in reverse.
+    scene = load_scene(scene_path("demo.xml"), res="24", spp="1")
+    integ = scene.integrator()
+    integ.set_options(error_target=4 * LSB, samples_per_voxel=0.5, termination=0.0)  # b2f has none
+    base = np.array(render(scene, seed=1))
+    integ.set_options(accumulation_bits=20)
+    r = integ.renderer
+    r.count_samples = True
+    fixed = np.array(render(scene, seed=1))
+    n_max = float(dr.max(r.last_steps)[0])
+    integ.set_options(accumulation_bits=0, compositing="back_to_front")
+    b2f = np.array(render(scene, seed=1))
+    # each sample's colour and opacity are rounded to 2^-20 (half that each, nearest): at most
+    # 2^-20 per sample along the longest ray, against float32's own rounding (far smaller)
+    assert np.abs(fixed - base)[..., :3].max() <= n_max * 2.0 ** -20
+    assert np.abs(b2f - base)[..., :3].max() < 1e-4
+    integ.set_options(compositing="front_to_back", accumulation_bits=20, samples_per_voxel=2.0,
+                      error_target=0.0)
+    assert np.abs(np.array(render(scene, seed=1)) - base)[..., :3].max() > 1e-3  # and the check can fail
+
+
+@pytest.mark.parametrize("fmt", ["float16", "uint8"])
+def test_stored_formats_take_their_own_bounds(fmt):
+    scene = load_scene(scene_path("iso.xml"), res="16")
+    integ = scene.integrator()
+    integ.set_options(error_target=LSB)
+    render(scene)
+    grid = find_grid(scene, data_format=fmt)
+    G32 = derivative_bounds(find_grid(scene))[0]
+    G = derivative_bounds(grid)[0]
+    stored = grid.stored_data()
+    d = np.abs(np.diff(np.asarray(stored, np.float64), axis=2))
+    assert G.shape == G32.shape and np.all(np.isfinite(G))
+    assert d.max() * np.linalg.norm(grid.to_local[0, :3]) * grid.resolution[0] <= G.max() * (1 + 1e-9)
