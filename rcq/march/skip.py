@@ -22,13 +22,22 @@ block take no sample at all; :func:`visit_range` turns those times into the
 range of segment indices the march visits. The block flags are rebuilt with the TF or the data; the data's per-block
 bounds, which do not depend on the TF, are computed once per grid.
 
+:meth:`Skipper.jumper` would also jump, at every sample, over the rest of
+an empty block that the next segment begins in (every empty gap, not only
+the longest); it is measured and off (:attr:`Skipper.per_sample`: it saved
+1 to 9 % of the samples and cost more time than that). With
+``error_target`` the same walk also sums each ray's error bound
+(:mod:`rcq.march.adaptive`); its steps do not depend on the flags, so the
+sums, and the step, are the same with skipping on or off.
+
 Pre-integrated segments read the table at both ends, and the table's
 bilinear lookup may give opacity between two values where the TF has none,
 so a block is empty for ``preintegrated`` when its largest value lies below
 the table's zero corner: the largest k with a zero opacity in every entry
 (i, j <= k), less one entry for the interpolation (:func:`_zero_corner`).
 Only the leading and trailing empty space is dropped there (a jump over a
-gap would break the carried end value).
+gap would break the carried end value; the per-sample jump is off there
+too: handling it would take one more lookup after each jump).
 """
 
 from __future__ import annotations
