@@ -35,9 +35,13 @@ interpolant along the ray. In a block, let :math:`|v'| \le G`,
   :math:`E \le \ell^3 \max|(\varphi\circ v)''|/24 \le \ell^3 (K_2 G^2 + K_1 H)/24`;
 * a kink of :math:`\varphi\circ v` with slope jump :math:`\sigma` in the
   segment: :math:`E \le \sigma \ell^2/8` (worst case: the kink at the
-  midpoint, :math:`f = \sigma \max(t - t_k, 0)`); at a cell face
-  :math:`v'` jumps by at most 2G, so :math:`\sigma \le 2 G K_1`; at a TF
-  node of slope jump :math:`\Delta K_1`, :math:`\sigma \le \Delta K_1 G`;
+  midpoint, :math:`f = \sigma \max(t - t_k, 0)`); across a cell face
+  normal to axis i only the derivative along i jumps (the face's values
+  are shared), by a second difference: :math:`\sigma \le K_1 r_i
+  |b_i| \max|\Delta_i^2 v|`, :math:`|b_i| r_i` faces per unit length,
+  so the faces add at most :math:`F K_1 \ell^2/8` per unit length with
+  :math:`F = \sum_i r_i^2 \max|\Delta_i^2 v|`; at a TF node of slope
+  jump :math:`\Delta K_1`, :math:`\sigma \le \Delta K_1 G`;
 * a jump J of :math:`\varphi` (the window TF's edges): :math:`E \le J\ell/2`
   (the midpoint takes one side).
 
@@ -49,12 +53,15 @@ block adds :math:`a\,\ell^2 + b\,\ell` with
 
 .. math::
 
-    a = L\Big(\frac{K_2 G^2 + K_1 H}{24} + \frac{N_c G K_1}{4}
+    a = L\Big(\frac{K_2 G^2 + K_1 H}{24} + \frac{F K_1}{8}
         + \frac{3 N_c G\,\Delta K_1}{8}\Big) + \frac{3 G\,\Delta K_1}{8},
     \qquad b = \frac{3}{2}(N_c L + 1)\,J,
 
 (:func:`block_rates` holds the four coefficients of L and of 1; the walk
-sums :math:`A = \sum a`, :math:`B = \sum b`), and the ray's step is the root
+sums :math:`A = \sum w\,a`, :math:`B = \sum w\,b`, w = :math:`e^{-\sum
+\kappa_{\min} L}` over the blocks before, the largest transmittance the ray
+can have there, since :math:`|\partial C/\partial\tau_j| \le c_{\max} T_j`
+and likewise for the emission), and the ray's step is the root
 of :math:`A\ell^2 + B\ell = \varepsilon`, :math:`\ell = 2\varepsilon/(B +
 \sqrt{B^2 + 4A\varepsilon})`, clamped to :math:`[h/64,\ h/f]` (f =
 ``samples_per_voxel``; below h/64 the target is not guaranteed).
@@ -73,19 +80,26 @@ piece's overlap with the block's range); :math:`g = c\kappa` has
 c|\kappa''|` (c is linear on the piece); the coefficients are taken per
 colour channel and the largest kept.
 
-**Where it is conservative:** the sum of absolute errors ignores the
-attenuation :math:`T_j` in front of each segment and every cancellation
+**Where it is conservative:** the sum of absolute errors bounds the
+attenuation :math:`T_j` in front of each segment only by each block's
+smallest extinction (0 in every block that meets a surface) and ignores
+every cancellation
 between segments; each segment is charged the worst derivative of its
 block; cell faces and TF nodes are counted as often as a line can cross
 them; the colour's optical-depth factor uses the TF's largest colour.
+Measured (``tests/march/test_adaptive.py``, ``BENCHMARKS.md``): 130 to 4000
+times the largest error on random smooth grids, 10^3 to 10^4 on the demo,
+the MNI scan and a synthetic CT; taking the derivative and curvature per
+cell instead of per block (co-located) changed the demo's coefficients by
+under 6 %.
 **Where it is not a bound:** it is first order in the errors (fine at
 the small errors it is used for); a segment straddling a block face is
 charged by the parts in each block; the walk's nudge (a quarter voxel)
 gives a sliver of a block to its neighbour, whose stencil covers it, and
 a sliver shorter than an eighth of a voxel adds nothing (so that the
 float32 walk and its float64 twin agree where a block is left at the
-ray's end within rounding); the clamp at h/64; shading (the lighting's variation inside a segment is not
-bounded) and single scattering's source are not covered; opacities are
+ray's end within rounding); the clamp at h/64; shading (the lighting's variation inside a segment
+is not bounded) and single scattering's source are not covered; opacities are
 capped at :math:`1 - 10^{-6}` (an opaque segment hides what follows).
 """
 
