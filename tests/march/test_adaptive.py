@@ -59,6 +59,10 @@ def test_step_sequence_matches_the_float64_twin(rng, mode):
     # the kernel's step shows in its sample count n = ceil((t1 - t0) / dt).
     grid = _grid(rng)
     eps = float(rng.choice([0.25, 1.0, 4.0])) * LSB
+    if mode == "window":
+        # its jumps make a first-order bound (J l / 2 per crossing, ~3 crossings per cell): a step
+        # above the h/64 clamp needs a target of about 0.3 here, so that the steps differ
+        eps = float(rng.choice([0.4, 0.7, 1.0]))
     opts = RaycastOptions(tf=TFS[mode], termination=0.0, error_target=eps, samples_per_voxel=0.5,
                           empty_space_skipping=False)
     o, d = _rays(rng, 1500, grid)
