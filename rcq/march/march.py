@@ -61,6 +61,8 @@ class MarchPlan:
     table: object = None
     source: object = None
     skipper: Skipper | None = None
+    #: the loop's Dr.Jit mode: None (symbolic, one kernel) or "evaluated" (forward-mode AD needs it)
+    loop_mode: str | None = None
 
 
 def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool, preintegrated: bool,
@@ -94,7 +96,8 @@ def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool
     return sample_alpha
 
 
-def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, intervals=None):
+def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, intervals=None, replay=None,
+          keep=None):
     """Composite along rays ``o + t d``; returns ``(C or None, T or None, steps)``.
 
     Front to back, ``C`` is the composited emission (None in physical mode
@@ -110,6 +113,12 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     to ``jitter * dt``, shifting every later sample by the same amount: the
     fixed sample pattern that draws wood-grain rings becomes noise that
     several samples per pixel average out. None: the first segment is whole.
+
+    ``replay`` (:class:`rcq.march.adjoint.Replay`): walk the rays a second
+    time after a primal march with the same inputs, back-propagating each
+    segment's share of the adjoint radiance (reverse mode; see
+    :mod:`rcq.march.adjoint`). ``keep`` (a dict): receives the final
+    compositing state as ``keep["acc"]`` (what a replay needs of the primal).
     """
     a, b, hit, t_near, t_far = local_ray(plan.grid.to_local, o, d)
     active = mi.Bool(active)
@@ -118,10 +127,16 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
         active &= hit
     comp = plan.compositor
     acc = comp.init(dr.width(a[0]), background)
+    if replay is not None:
+        acc = replay.wrap(acc)
     taken = mi.Float(0.0)
     for t0, t1 in (reversed(intervals) if comp.reverse else intervals):
-        acc, steps = _march_interval(plan, acc, a, b, o, d, t0, t1, active & (t1 > t0), jitter)
+        acc, steps = _march_interval(plan, acc, a, b, o, d, t0, t1, active & (t1 > t0), jitter, replay)
         taken += steps
+    if replay is not None:
+        acc = replay.unwrap(acc)
+    if keep is not None:
+        keep["acc"] = acc
     C, T = comp.finish(acc)
     return C, T, taken
 
@@ -140,15 +155,20 @@ def _step(plan: MarchPlan, a, b, t0, t1, active):
 
 
 @dr.syntax
-def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
-    """One interval [t0, t1] of the rays (unit-cube frame ``a + t b``, world ``o + t d``), composited onto ``acc``."""
+def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, replay=None):
+    """One interval [t0, t1] of the rays (unit-cube frame ``a + t b``, world ``o + t d``), composited onto ``acc``.
+
+    With ``replay``, the segment's optical depth and colour are computed with
+    gradients resumed and composited by the replay's step, which
+    back-propagates them (:mod:`rcq.march.adjoint`): the same body, a second
+    pass."""
     grid, opts = plan.grid, plan.opts
     h = grid.voxel_length
     dt, inv_dt, walked = _step(plan, a, b, t0, t1, active)
     inv_h = dr.opaque(mi.Float, 1.0 / h)
     # Without opacity correction every sample weighs as a whole voxel length.
     corrected = opts.opacity_correction
-    sigma_scale = dr.opaque(mi.Float, grid.scale)
+    sigma_scale = dr.opaque(mi.Float, grid.scale) if grid.scale_ad is None else grid.scale_ad
     offset = mi.Float(0.0) if jitter is None else (1.0 - mi.Float(jitter)) * dt
     n = dr.select(active, segments.count(t0, t1, dt, offset), 0.0)
 
@@ -157,13 +177,14 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
     lookup, classify, source = grid.lookup, plan.classify, plan.source
     table_lookup = None if plan.table is None else plan.table.lookup
     V = -mi.Vector3f(d)
-    comp = plan.compositor
+    comp = plan.compositor if replay is None else replay.compositor(plan.compositor)
     reverse = comp.reverse
     stop = comp.alive(acc) is not None
     if stop:
         active &= comp.alive(acc)
     # Fixed point codes each segment's opacity: the exponent r of its
     # correction, on whole segments and on the others (see the docstring).
+    replay_step = None if replay is None else replay.stepper(comp)
     sample_alpha = _segment_alpha(opts, dt, h, offset, n, jitter is not None, table_lookup is not None,
                                   classify is not None and corrected) if comp.uses_alpha else None
 
@@ -195,31 +216,21 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
     i = (n - j_hi) if reverse else mi.Float(j_lo)
     i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
-    while dr.hint(active, label="rcq_march"):
+    loop_mode = plan.loop_mode
+    while dr.hint(active, label="rcq_march", mode=loop_mode):
         j = n - 1.0 - i if reverse else i
         s, e = segments.bounds(j, t0, t1, dt, n, offset)
         length = e - s
         t_mid = 0.5 * (s + e)
-        alpha = None  # physical mode has only tau
-        if table_lookup is not None:
-            v_new = lookup.eval(a + b * (s if reverse else e))[0]
-            v_front = v_new if reverse else v_carried
-            v_back = v_carried if reverse else v_new
-            v_carried = v_new
-            color, alpha = table_lookup(v_front, v_back)
-            # A segment shorter than the step (first with jitter, last) takes
-            # the entry of its end values with its optical depth scaled by
-            # its length: exact for a constant value.
-            tau = neg_log1m(alpha) * (length / dt)
-        elif classify is not None:
-            color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
-            tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
+        with dr.resume_grad(when=replay_step is not None):
+            tau, color, alpha, v_carried, after = _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e,
+                                                    length, t_mid, v_carried, reverse, sigma_scale, inv_h, dt,
+                                                    corrected, h, replay_step is not None,
+                                                    replay is not None and replay.cells is not None)
+        if replay_step is not None:
+            acc = replay_step(acc, tau, color, after)
         else:
-            tau = dr.maximum(lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (length if corrected else h)
-            color = None
-            if source is not None:
-                color = source(dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
-        acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length) if comp.uses_alpha else None)
+            acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length) if comp.uses_alpha else None)
         taken += 1.0
         i += 1.0
         if gap_from is not None:
@@ -230,3 +241,50 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter):
         if stop:
             active &= comp.alive(acc)
     return acc, taken
+
+
+def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length, t_mid, v_carried, reverse,
+             sigma_scale, inv_h, dt, corrected, h, replaying, cells=False):
+    """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
+
+    Replaying, the pre-integrated front value is the carried one (the primal's
+    bits) with the gradient of its own lookup added: the state stays detached;
+    the single-scattering source is evaluated detached (its shadow march is a
+    loop of its own) and ``after(w_c)`` back-propagates the replay's colour
+    weight through the shadow marches. ``after`` is None otherwise.
+    """
+    alpha, after = None, None
+    if table_lookup is not None:
+        v_new = lookup.eval(a + b * (s if reverse else e))[0]
+        if replaying:  # front to back only: the carried value is the front one
+            v_here = lookup.eval(a + b * s)[0]
+            v_carried = v_carried + (v_here - dr.detach(v_here))
+        v_front = v_new if reverse else v_carried
+        v_back = v_carried if reverse else v_new
+        v_carried = dr.detach(v_new) if replaying else v_new
+        color, alpha = table_lookup(v_front, v_back)
+        # A segment shorter than the step (first with jitter, last) takes
+        # the entry of its end values with its optical depth scaled by
+        # its length: exact for a constant value.
+        tau = neg_log1m(alpha) * (length / dt)
+    elif classify is not None:
+        color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
+        tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
+    elif cells:  # physical mode's replay by cells (rcq.march.adjoint.Replay): the value's own derivative
+        v, base, w = lookup.cell(a + b * t_mid)
+        step = sigma_scale * (length if corrected else h)
+        tau = dr.maximum(v, 0.0) * step
+        after = (base, w, dr.select(v > 0.0, step, 0.0))  # d tau / d v
+        color = None
+    else:
+        tau = dr.maximum(lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (length if corrected else h)
+        color = None
+        if source is not None:
+            x = dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o))
+            if replaying:
+                with dr.suspend_grad():
+                    color = source(x, V)
+                after = lambda w_c, x=x: source.backward(x, V, w_c)  # noqa: E731
+            else:
+                color = source(x, V)
+    return tau, color, alpha, v_carried, after
