@@ -330,7 +330,9 @@ class VolumeRenderer:
             aopts = _AttachedOptions(opts, inputs)
             lights, view = self._lights_and_view(scene)
             plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=None)
-        plan.skipper = None
+        if plan.skipper is not None and plan.skipper.rates is None:
+            plan.skipper = None
+        # error_target: the walk that gives each ray its step stays (built here with no flags set)
         return plan
 
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None):

@@ -265,3 +265,21 @@ def test_stored_formats_take_their_own_bounds(fmt):
     d = np.abs(np.diff(np.asarray(stored, np.float64), axis=2))
     assert G.shape == G32.shape and np.all(np.isfinite(G))
     assert d.max() * np.linalg.norm(grid.to_local[0, :3]) * grid.resolution[0] <= G.max() * (1 + 1e-9)
+
+
+def test_gradients_replay_the_rays_own_step(rng):
+    # The adjoint replay walks the same segments (the same _march_interval, the same walk and
+    # step): its gradient agrees with central differences of the float64 twin at the same
+    # steps. The step is chosen from the data but held fixed in the derivative, as the layout
+    # is (the grid's cached block bounds keep the twin's steps those of the unperturbed data).
+    from tests.test_gradients import KEYS, PTS, TOL, _fd, _rays, _reverse, _scene
+
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    integrator = {"tf": "linear", "tf_points": PTS, "error_target": 2 * LSB, "samples_per_voxel": 0.5}
+    for kind in ("data", "tf_points_alpha"):
+        scene, _ = _scene(np.random.default_rng(3), integrator)
+        g = _reverse(scene, KEYS.get(kind, f"integrator.{kind}"), o, d, dL)
+        fd = _fd(scene, kind, o, d, dL)
+        err = np.abs(g.reshape(fd.shape) - fd).max() / np.abs(fd).max()
+        assert err < TOL, (kind, err)
