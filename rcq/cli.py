@@ -148,7 +148,8 @@ def _render_scan(args) -> int:
     prep = rs.prepare(args.scene, **opts)
     t0 = time.perf_counter()
     if args.orbit:
-        res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps)
+        res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps, workers=args.workers,
+                              scheduler=args.scheduler)
         rest = res["seconds"][1:]
         later = f", later frames {sum(rest) / len(rest):.3f} s each (kernel reused)" if rest else ""
         print(f"rendered {args.orbit} views of {args.scene} in {time.perf_counter() - t0:.1f} s (first frame "
@@ -168,6 +169,8 @@ def cmd_render(args) -> int:
     from rcq.io.scene import load_scene_with, render
 
     out = args.output
+    if (args.workers or args.scheduler) and not args.orbit:
+        raise OptionError("--workers and --scheduler apply to a turntable (--orbit N): one image is one task")
     if os.path.isdir(out):
         raise OptionError(f"-o names a folder ({out!r}); give a file name (.exr, .png, .jpg)")
     if is_scan(args.scene):
@@ -232,7 +235,7 @@ def cmd_sweep(args) -> int:
     params = [parse_param(p) for p in args.param or []]
     result = run_sweep(_scene_file(args.scene), params, args.output, defines=_defines(args.define), spp=args.spp,
                        reference=_defines(args.reference, "--reference") or None, progress=_say(args),
-                       fresh=args.fresh)
+                       fresh=args.fresh, workers=args.workers, scheduler=args.scheduler)
     print(f"{len(result.records)} renders -> {args.output}/results.json, results.csv, contact_sheet.png")
     return 0
 
@@ -265,7 +268,8 @@ def cmd_study(args) -> int:
     from rcq.analysis.study import run_study
 
     _start(args)
-    res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=_say(args))
+    res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=_say(args), workers=args.workers,
+                    scheduler=args.scheduler)
     bad = [c for c in res["claims"] if c["agree"] == "no"]
     print(f"{len(res['claims'])} claims, {len(bad)} not reproduced; {res['seconds']:.0f} s -> "
           f"{args.output}/index.html, results.json")
@@ -355,6 +359,16 @@ def _common(p) -> None:
                    help="no progress bar and no per-step lines (bars are shown only on a terminal)")
 
 
+def _cluster(p) -> None:
+    """``--workers`` / ``--scheduler``: the renders as Dask tasks (rcq.analysis.distribute)."""
+    g = p.add_argument_group("distributed (Dask)").add_mutually_exclusive_group()
+    g.add_argument("--workers", type=_positive, default=None, metavar="N",
+                   help="render on a local Dask cluster of N worker processes (each with cores/N render threads)")
+    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="render on a running Dask cluster, e.g. tcp://head-node:8786 (dask-jobqueue, Slurm, "
+                        "Kubernetes); its workers need rcq and the scene files at the same paths")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="rcq", description="Volume ray casting for Mitsuba 3 (rcq).")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -377,6 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scan only: render N views around the volume into the -o movie (.mp4 or .gif)")
     r.add_argument("--fps", type=int, default=24, help="frames per second of an --orbit movie (default 24)")
     _common(r)
+    _cluster(r)
     r.set_defaults(func=cmd_render)
 
     sc = sub.add_parser("scene", help="write the Mitsuba scene around a scan (XML, its data in data/ beside it)")
@@ -400,6 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--fresh", action="store_true",
                    help="replace what DIR holds (by default images whose key matches are kept, others redone)")
     _common(w)
+    _cluster(w)
     w.set_defaults(func=cmd_sweep)
 
     st = sub.add_parser("study", help="the report's experiments as one illustrated report (index.html)")
@@ -409,6 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="redo every section (by default sections finished before with the same key, "
                          "in DIR/.sections, are kept)")
     _common(st)
+    _cluster(st)
     st.set_defaults(func=cmd_study)
 
     c = sub.add_parser("compare", help="raycast against volpath: statistical agreement and speed against error")

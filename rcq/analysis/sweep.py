@@ -94,23 +94,42 @@ def _split(config: dict, defines: dict) -> tuple[dict, dict]:
     return scene_defs, opts
 
 
-class _Scenes:
-    """Loads a combination's scene, reusing the last one while its defines stay the same."""
+def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = None):
+    """The scene loaded with ``scene_defs`` (kept loaded in this process, :func:`rcq.analysis.distribute.cached`),
+    its raycast options those it was loaded with and ``opts``: a render depends on its own settings only,
+    not on which renders this process did before (on a worker, any)."""
+    from rcq.analysis import distribute
 
-    def __init__(self, scene_path: str):
-        self.path, self.defs, self.scene = scene_path, None, None
+    def load():
+        distribute.check_file(scene_path, sha256)
+        scene = load_scene_with(scene_path, scene_defs)
+        renderer = getattr(scene.integrator(), "renderer", None)
+        return scene, renderer, None if renderer is None else renderer.options
 
-    def get(self, scene_defs: dict, opts: dict):
-        if scene_defs != self.defs:
-            self.scene, self.defs = None, None
-            self.scene, self.defs = load_scene_with(self.path, scene_defs), dict(scene_defs)
-        renderer = getattr(self.scene.integrator(), "renderer", None)
-        if opts:
-            if renderer is None:
-                raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator "
-                                  "is not raycast")
-            renderer.set_options(**opts)
-        return self.scene
+    from rcq.analysis.provenance import file_digest
+    from rcq.io.scene import scene_files
+
+    # Kept by content: the scene file's and every file it loads (a long-lived worker sees edits).
+    contents = tuple(file_digest(f) for f in [scene_path, *scene_files(scene_path, scene_defs)])
+    scene, renderer, loaded = distribute.cached(
+        ("sweep", os.path.abspath(scene_path), contents, tuple(sorted(scene_defs.items()))), load)
+    if opts and renderer is None:
+        raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator "
+                          "is not raycast")
+    if renderer is not None:
+        renderer.options = loaded.with_(**opts) if opts else loaded
+    return scene
+
+
+def render_combination(spec: dict) -> dict:
+    """One task of a sweep (in this process or on a Dask worker): the key of what ``spec`` renders and,
+    unless it equals ``spec["old_key"]`` (the stored record's), the image and its two times."""
+    scene = _scene(spec["scene"], spec["scene_defs"], spec["opts"], spec.get("sha256"))
+    key = render_key(spec["scene"], scene, spec["scene_defs"], spp=spec["spp"], seed=spec["seed"])
+    if spec.get("old_key") == key:
+        return {"key": key}
+    img, first, warm = _render_twice(scene, spec["spp"], spec["seed"])
+    return {"key": key, "img": img, "first": first, "warm": warm}
 
 
 def _check_names(scene_path: str, names) -> None:
@@ -187,19 +206,36 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
         json.dump({"scene": here}, fh)
 
 
+def _stored(exr: str, rec_path: str) -> dict | None:
+    """The record stored for an image (None unless both the EXR and a readable record are there)."""
+    if not (os.path.isfile(exr) and os.path.isfile(rec_path)):
+        return None
+    try:
+        with open(rec_path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except (OSError, ValueError):
+        return None
+
+
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
-              spp=None, seed: int = 0, reference=None, progress=print, fresh: bool = False) -> SweepResult:
+              spp=None, seed: int = 0, reference=None, progress=print, fresh: bool = False,
+              workers: int | None = None, scheduler: str | None = None) -> SweepResult:
     """Render every combination of ``params``; see the module docstring.
 
     ``reference`` (dict of option or default -> value, e.g.
     ``{"samples_per_voxel": "64", "order": "post"}``) renders one reference
     image; every record then also gets ``rmse_vs_reference`` and
-    ``max_abs_vs_reference``.
+    ``max_abs_vs_reference``. ``workers`` / ``scheduler``: the renders as Dask
+    tasks (:mod:`rcq.analysis.distribute`); the images and records are the
+    serial run's, only the times and the order of the progress lines differ.
     """
+    from rcq.analysis import distribute
     from rcq.analysis import progress as bars
+    from rcq.analysis.provenance import file_digest
 
     if not params:
         raise OptionError("sweep: give at least one --param name=v1,v2,...")
+    distribute.check_flags(workers, scheduler)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     validate(scene_path, params, defines, spp, reference)
     _claim_folder(out_dir, scene_path, fresh)
@@ -207,57 +243,61 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     combos = list(itertools.product(*(v for _, v in params)))
     result = SweepResult(params)
     result.scene = os.path.realpath(scene_path)
-    images = {}
+    # A worker checks it reads the client's scene file (paths and digests travel, not volume data).
+    sha = None if workers is None and not scheduler else file_digest(scene_path)
+
+    def spec(config: dict, old_key=None) -> dict:
+        scene_defs, opts = _split(config, defines)
+        return {"scene": scene_path, "sha256": sha, "scene_defs": scene_defs, "opts": opts, "spp": spp,
+                "seed": seed, "old_key": old_key}
+
+    configs = [dict(zip(names, values, strict=True)) for values in combos]
+    paths = [(os.path.join(out_dir, config_name(c) + ".exr"), os.path.join(out_dir, config_name(c) + ".json"))
+             for c in configs]
+    olds = [_stored(exr, rec) for exr, rec in paths]
+    specs = [spec(c, (old or {}).get("key")) for c, old in zip(configs, olds, strict=True)]
+    images, records = {}, [None] * len(combos)
     ref_img = None
-    scenes = _Scenes(scene_path)
-    if reference:
-        scene_defs, opts = _split(dict(reference), defines)
-        ref_img, _, _ = _render_twice(scenes.get(scene_defs, opts), spp, seed)
-        io.write_exr(os.path.join(out_dir, "reference.exr"), ref_img)
-        io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
-    t_start = time.perf_counter()
-    with bars.bar(len(combos), "sweep") as bar:
-        for n, values in enumerate(combos, 1):
-            config = dict(zip(names, values, strict=True))
-            name = config_name(config)
-            bar.set_postfix_str(name)
-            exr, rec_path = os.path.join(out_dir, name + ".exr"), os.path.join(out_dir, name + ".json")
-            scene_defs, opts = _split(config, defines)
-            scene = scenes.get(scene_defs, opts)
-            key = render_key(scene_path, scene, scene_defs, spp=spp, seed=seed)
-            old = None
-            if os.path.isfile(exr) and os.path.isfile(rec_path):
-                try:
-                    with open(rec_path, encoding="utf-8") as fh:
-                        old = json.load(fh)
-                except (OSError, ValueError):
-                    old = None
-            if old is not None and old.get("key") == key:
-                record = old
-                img = io.read_exr(exr)
-                state = "done before, kept"
-            else:
-                img, first, warm = _render_twice(scene, spp, seed)
-                io.write_exr(exr, img)
-                io.write_png(os.path.join(out_dir, name + ".png"), img)
-                record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
-                          "key_digest": digest(key)}
-                with io.atomic_path(rec_path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-                    json.dump(record, fh, indent=2)
-                state = f"{warm:.3f} s (first {first:.3f} s)"
-                if old is not None:
-                    state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} changed); " \
-                            + state
-            images[values] = img
-            if ref_img is not None:
-                d = np.abs(img[..., :3].astype(np.float64) - ref_img[..., :3])
-                record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
-                record["max_abs_vs_reference"] = float(d.max())
-                state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
-            elapsed = time.perf_counter() - t_start
-            bar.update(1)
-            progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
-            result.records.append(record)
+    with distribute.executor(workers, scheduler) as ex:
+        if reference:
+            _, out = next(ex.run(render_combination, [spec(dict(reference))]))
+            ref_img = out["img"]
+            io.write_exr(os.path.join(out_dir, "reference.exr"), ref_img)
+            io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
+        t_start = time.perf_counter()
+        with bars.bar(len(combos), "sweep") as bar:
+            starting = lambda i: bar.set_postfix_str(config_name(configs[i]))  # noqa: E731
+            for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
+                config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
+                exr, rec_path = paths[i]
+                if "img" not in out:
+                    record = old
+                    img = io.read_exr(exr)
+                    state = "done before, kept"
+                else:
+                    img, first, warm = out["img"], out["first"], out["warm"]
+                    io.write_exr(exr, img)
+                    io.write_png(os.path.join(out_dir, name + ".png"), img)
+                    record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
+                              "key_digest": digest(key)}
+                    # The record last: an image counts as done only once its record holds its key.
+                    with io.atomic_path(rec_path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
+                        json.dump(record, fh, indent=2)
+                    state = f"{warm:.3f} s (first {first:.3f} s)"
+                    if old is not None:
+                        state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} " \
+                                "changed); " + state
+                images[combos[i]] = img
+                if ref_img is not None:
+                    d = np.abs(img[..., :3].astype(np.float64) - ref_img[..., :3])
+                    record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
+                    record["max_abs_vs_reference"] = float(d.max())
+                    state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
+                elapsed = time.perf_counter() - t_start
+                bar.update(1)
+                progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
+                records[i] = record
+    result.records = records
     _add_differences(result, images, combos, out_dir)
     _write_tables(result, out_dir)
     from rcq.analysis.plots import contact_sheet

@@ -1,0 +1,260 @@
+"""Renders as tasks: in this process, on a local Dask cluster, or on a running one.
+
+``rcq sweep``, ``rcq study`` and ``rcq render --orbit`` hand their renders
+to :func:`executor`:
+
+* no flag: :class:`Serial`, today's in-process loop, one task after another
+  in order, nothing of Dask imported;
+* ``--workers N``: a ``distributed.LocalCluster`` of N worker processes on
+  this machine (one thread each; Dr.Jit's thread count in each is the cores
+  divided by N, so N workers do not oversubscribe them), on loopback, started
+  and stopped by the command;
+* ``--scheduler ADDRESS``: a running cluster (``dask-jobqueue`` on Slurm or
+  PBS, Kubernetes, ``dask scheduler`` by hand). Its workers need rcq and the
+  scene files at the same paths (a shared file system): a task sends paths
+  and content digests, not volume data, and a worker that reads other bytes
+  than the client's fails with a one-line :class:`~rcq.errors.SceneError`.
+
+A task is a plain function of a plain dictionary, importable by name (Dask
+pickles it by reference). It runs through :func:`_on_worker`, which on a
+worker's first task sets the variant and the thread count. Workers keep
+their state between tasks (:func:`cached`): a scene is loaded once per
+worker process and rendered for many settings, so its volume is read once
+per worker, not once per task, and its kernels are reused as in one
+process. Every worker on a machine shares Dr.Jit's kernel cache folder
+(``DRJIT_CACHE_DIR``, default ``~/.drjit``): a kernel compiled by one is
+loaded from disk by the others.
+
+Results come back to the client, which writes them (atomically, through
+:func:`rcq.io.images.atomic_path`) as they arrive: a task that Dask runs
+again after its worker died is written once, and a file is never half
+written. A task that raises fails the whole run with that exception as rcq
+raised it on the worker (one line in the CLI, no Dask traceback); a lost
+scheduler fails it with :class:`RcqError` saying how much was stored, and
+rerunning the command resumes from the stored results' keys
+(:mod:`rcq.analysis.provenance`).
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+
+from rcq.errors import OptionError, RcqError, SceneError
+
+#: Scenes a process keeps loaded (least recently used dropped first).
+SCENES_KEPT = 2
+
+# -- worker state --------------------------------------------------------------------------------------------
+# One dictionary per process: the client's for the serial path, each worker's own on a cluster.
+STATE: dict = {"setup": None, "cache": collections.OrderedDict(), "loads": 0, "tasks": 0}
+
+
+def cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def threads_per_worker(workers: int, total: int | None = None) -> int:
+    """Dr.Jit threads of each of ``workers`` processes sharing ``total`` cores (at least 1)."""
+    return max(1, (total or cores()) // max(1, workers))
+
+
+def _setup(setup: dict | None) -> None:
+    """On a worker: the client's variant and this worker's thread count, once per process."""
+    if not setup or STATE["setup"] == setup:
+        return
+    import drjit as dr
+    import mitsuba as mi
+
+    import rcq
+
+    if setup.get("variant") and mi.variant() != setup["variant"]:
+        rcq.set_variant(setup["variant"])
+    if setup.get("threads"):
+        dr.set_thread_count(int(setup["threads"]))
+    STATE["setup"] = dict(setup)
+
+
+def cached(key, make: Callable):
+    """What ``make()`` returns, kept in this process under ``key`` (the :data:`SCENES_KEPT` latest)."""
+    cache = STATE["cache"]
+    if key in cache:
+        cache.move_to_end(key)
+        return cache[key]
+    while len(cache) >= SCENES_KEPT:
+        cache.popitem(last=False)
+    value = make()
+    STATE["loads"] += 1
+    cache[key] = value
+    return value
+
+
+def check_file(path: str, sha256: str | None) -> None:
+    """Refuse a scene file this process cannot read or reads otherwise than the client did."""
+    from rcq.analysis.provenance import file_digest
+
+    if sha256 is None:
+        return
+    here = file_digest(path)
+    if here != sha256:
+        import socket
+
+        what = "cannot read" if here == "missing" else "reads other content in"
+        raise SceneError(f"worker on {socket.gethostname()} {what} {path!r} than the client (the cluster's "
+                         "workers need the scene files at the same paths, e.g. on a shared file system)")
+
+
+def state() -> dict:
+    """This process's counters (for tests and benchmarks): pid, scenes loaded, tasks run, threads."""
+    import drjit as dr
+
+    return {"pid": os.getpid(), "loads": STATE["loads"], "tasks": STATE["tasks"],
+            "threads": dr.thread_count(), "cache_dir": os.environ.get("DRJIT_CACHE_DIR")}
+
+
+def _on_worker(fn: Callable, setup: dict | None, spec: dict):
+    _setup(setup)
+    STATE["tasks"] += 1
+    return fn(spec)
+
+
+# -- executors -------------------------------------------------------------------------------------------------
+class Serial:
+    """Today's path: each task in this process, in order, when its result is asked for."""
+
+    workers = 0
+    address = None
+
+    def run(self, fn: Callable, specs: Iterable[dict], starting=None) -> Iterator[tuple[int, object]]:
+        """``(index, fn(spec))`` in order; ``starting(index)`` before each task (a progress bar's label)."""
+        for i, spec in enumerate(specs):
+            if starting is not None:
+                starting(i)
+            yield i, _on_worker(fn, None, spec)
+
+    def describe(self) -> str:
+        return "in this process"
+
+
+class Dask:
+    """Tasks on a Dask cluster; results yielded as they complete."""
+
+    def __init__(self, client, setup: dict, address: str, workers: int | None):
+        self.client, self.setup, self.address, self.workers = client, setup, address, workers
+
+    def describe(self) -> str:
+        n = len(self.client.scheduler_info(n_workers=-1).get("workers", {})) if self.client else 0
+        return f"on {n} Dask worker{'s' * (n != 1)} ({self.address})"
+
+    def run(self, fn: Callable, specs: Iterable[dict], starting=None) -> Iterator[tuple[int, object]]:
+        """``(index, fn(spec))`` as the tasks finish (``starting`` is not called: they all start at once)."""
+        from distributed import as_completed
+
+        specs = list(specs)
+        futures = [self.client.submit(_on_worker, fn, self.setup, spec, pure=False,
+                                      key=f"rcq-{fn.__name__}-{i}-{os.urandom(4).hex()}")
+                   for i, spec in enumerate(specs)]
+        index = {f.key: i for i, f in enumerate(futures)}
+        done = 0
+        try:
+            for future in as_completed(futures):
+                if future.status == "error":
+                    exc = future.exception()
+                    raise exc.with_traceback(None) from None  # rcq's own error, as raised on the worker
+                if future.status != "finished":
+                    raise _lost(self.address, done, len(specs))
+                try:
+                    result = future.result()
+                except RcqError:
+                    raise
+                except Exception as exc:  # the scheduler went away while the result travelled
+                    raise _lost(self.address, done, len(specs)) from exc
+                done += 1
+                yield index[future.key], result
+                future.release()
+            if done < len(specs):
+                raise _lost(self.address, done, len(specs))
+        finally:
+            for f in futures:
+                if not f.done():
+                    f.cancel()
+
+
+def _lost(address, done: int, total: int) -> RcqError:
+    return RcqError(f"lost the Dask scheduler at {address} after {done} of {total} tasks; what finished is "
+                    "stored: run the command again to resume")
+
+
+def check_flags(workers: int | None, scheduler: str | None) -> None:
+    if workers is not None and scheduler:
+        raise OptionError("give --workers N (a local cluster) or --scheduler ADDRESS (a running one), not both")
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
+        raise OptionError(f"--workers must be a positive number of worker processes (got {workers!r})")
+
+
+@contextlib.contextmanager
+def executor(workers: int | None = None, scheduler: str | None = None, *, threads: int | None = None):
+    """The executor for ``--workers N`` / ``--scheduler ADDRESS`` (neither: :class:`Serial`).
+
+    ``threads``: Dr.Jit threads per worker (default: this machine's cores
+    over ``workers`` for a local cluster; the workers' own default on a
+    running one)."""
+    check_flags(workers, scheduler)
+    if workers is None and not scheduler:
+        try:
+            yield Serial()
+        finally:  # the client keeps no scene past the command, as before
+            STATE["cache"].clear()
+        return
+    import logging
+
+    import mitsuba as mi
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    setup = {"variant": mi.variant(), "threads": threads}
+    try:
+        if scheduler:
+            client = _connect(Client, scheduler)
+            address = scheduler
+        else:
+            setup["threads"] = threads or threads_per_worker(workers)
+            cache_dir = os.environ.get("DRJIT_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".drjit")
+            env = {"DRJIT_CACHE_DIR": cache_dir}
+            if os.environ.get("DRJIT_LIBLLVM_PATH"):
+                env["DRJIT_LIBLLVM_PATH"] = os.environ["DRJIT_LIBLLVM_PATH"]
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None, silence_logs=logging.ERROR, env=env,
+                                   worker_class="distributed.Nanny")
+            client = Client(cluster)
+            address = cluster.scheduler_address
+    except (OSError, TimeoutError) as exc:
+        if cluster is not None:
+            cluster.close()
+        raise RcqError(f"cannot start or reach the Dask scheduler{' at ' + scheduler if scheduler else ''}: "
+                       f"{exc}") from None
+    try:
+        yield Dask(client, setup, address, workers)
+    finally:
+        with contextlib.suppress(Exception):
+            client.close(timeout=10)
+        if cluster is not None:
+            with contextlib.suppress(Exception):
+                cluster.close(timeout=20)
+
+
+def _connect(client_class, address: str):
+    if "://" not in address:
+        raise OptionError(f"--scheduler expects an address such as tcp://host:8786 (got {address!r})")
+    t0 = time.perf_counter()
+    try:
+        return client_class(address, timeout=30)
+    except Exception as exc:
+        raise RcqError(f"cannot reach the Dask scheduler at {address} (after {time.perf_counter() - t0:.0f} s: "
+                       f"{type(exc).__name__})") from None
