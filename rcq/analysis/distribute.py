@@ -41,6 +41,7 @@ import collections
 import contextlib
 import os
 import time
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 
 from rcq.errors import OptionError, RcqError, SceneError
@@ -164,16 +165,13 @@ class Dask:
         done = 0
         try:
             for future in as_completed(futures):
-                if future.status == "error":
-                    exc = future.exception()
-                    raise exc.with_traceback(None) from None  # rcq's own error, as raised on the worker
-                if future.status != "finished":
-                    raise _lost(self.address, done, len(specs))
                 try:
+                    # A result whose worker died before it came here is "lost": Dask computes it again
+                    # (the client still holds the future) and this waits for that.
                     result = future.result()
-                except RcqError:
-                    raise
-                except Exception as exc:  # the scheduler went away while the result travelled
+                except Exception as exc:
+                    if future.status == "error":  # the task's own error, as rcq raised it on the worker
+                        raise exc.with_traceback(None) from None
                     raise _lost(self.address, done, len(specs)) from exc
                 done += 1
                 yield index[future.key], result
@@ -196,6 +194,8 @@ def check_flags(workers: int | None, scheduler: str | None) -> None:
         raise OptionError("give --workers N (a local cluster) or --scheduler ADDRESS (a running one), not both")
     if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise OptionError(f"--workers must be a positive number of worker processes (got {workers!r})")
+    if scheduler and "://" not in scheduler:
+        raise OptionError(f"--scheduler expects an address such as tcp://host:8786 (got {scheduler!r})")
 
 
 @contextlib.contextmanager
@@ -229,9 +229,12 @@ def executor(workers: int | None = None, scheduler: str | None = None, *, thread
             env = {"DRJIT_CACHE_DIR": cache_dir}
             if os.environ.get("DRJIT_LIBLLVM_PATH"):
                 env["DRJIT_LIBLLVM_PATH"] = os.environ["DRJIT_LIBLLVM_PATH"]
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None, silence_logs=logging.ERROR, env=env,
-                                   worker_class="distributed.Nanny")
+            with warnings.catch_warnings():  # "port 8787 in use" (its HTTP server moves to another port)
+                warnings.simplefilter("ignore", UserWarning)
+                # Loopback only; the workers' logs silenced: a failing task is reported once, by rcq.
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=None, silence_logs=logging.CRITICAL, env=env,
+                                       worker_class="distributed.Nanny")
             client = Client(cluster)
             address = cluster.scheduler_address
     except (OSError, TimeoutError) as exc:
@@ -250,8 +253,6 @@ def executor(workers: int | None = None, scheduler: str | None = None, *, thread
 
 
 def _connect(client_class, address: str):
-    if "://" not in address:
-        raise OptionError(f"--scheduler expects an address such as tcp://host:8786 (got {address!r})")
     t0 = time.perf_counter()
     try:
         return client_class(address, timeout=30)
