@@ -216,3 +216,53 @@ def test_flags_are_checked(tmp_path, capsys):
     assert cli.main(["render", "demo", "-o", str(tmp_path / "a.png"), "--workers", "2"]) == 2
     assert "--orbit" in capsys.readouterr().err
     assert distribute.threads_per_worker(2, 16) == 8 and distribute.threads_per_worker(4, 2) == 1
+
+
+def test_a_turntable_on_workers_equals_the_serial_one(tmp_path, cluster):
+    from rcq.scan import prepare, render_orbit
+    from tests.scan.test_readers import ANATOMICAL
+
+    c = cluster
+    prep = prepare(ANATOMICAL, preset="mr-generic", res=20)
+    serial = render_orbit(prep, str(tmp_path / "serial.gif"), 6)
+    before = _on_workers(c, distribute.state)
+    spread = render_orbit(prep, str(tmp_path / "spread.gif"), 6, scheduler=c.scheduler_address)
+    after = _on_workers(c, distribute.state)
+    assert len({f.tobytes() for f in serial["images"]}) == 6  # six different views
+    for a, b in zip(serial["images"], spread["images"], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert (tmp_path / "serial.gif").read_bytes() == (tmp_path / "spread.gif").read_bytes()
+    loads = sum(after[w]["loads"] - before[w]["loads"] for w in after)
+    tasks = sum(after[w]["tasks"] - before[w]["tasks"] for w in after)
+    assert tasks == 6 and loads <= 2  # the scan's scene read once per worker, not once per frame
+    assert not [f for f in os.listdir(tmp_path) if f.startswith(".rcq-")]  # its scene folder removed
+
+
+def test_a_study_section_on_a_worker_equals_the_serial_one(tmp_path, cluster):
+    from rcq.analysis.study import Study, run_section
+
+    c = cluster
+    here = Study(str(tmp_path / "here"), True, progress=_quiet)
+    here.thin_window()
+    with distribute.executor(scheduler=c.scheduler_address) as ex:
+        (_, there), = ex.run(run_section, [{"name": "thin_window", "quick": True}])
+    as_stored = lambda x: json.loads(json.dumps(x, default=float))  # noqa: E731 (what the checkpoint holds)
+    assert as_stored(there["section"]) == as_stored(here.results["sections"]["thin_window"])
+    assert there["claims"] == here.results["claims"]
+    assert set(there["files"]) == {"thin_window.png"}
+    assert there["files"]["thin_window.png"] == (tmp_path / "here" / "thin_window.png").read_bytes()
+
+
+@pytest.mark.slow
+def test_the_quick_study_on_two_workers(tmp_path, capsys):
+    out = tmp_path / "study"
+    assert cli.main(["study", "-o", str(out), "--quick", "--workers", "2"]) == 0
+    res = json.load(open(out / "results.json", encoding="utf-8"))
+    from rcq.analysis.study import SECTIONS
+
+    assert list(res["sections"]) == list(SECTIONS)
+    for sec in res["sections"].values():
+        for src, _ in sec["images"]:
+            assert (out / src).is_file(), src
+    assert cli.main(["study", "-o", str(out), "--quick"]) == 0  # serially: every section kept
+    assert capsys.readouterr().out.count("done before, kept") == len(SECTIONS)

@@ -342,15 +342,47 @@ def section_key(name: str, quick: bool) -> dict:
     return {"rcq": code_version(), "variant": mi.variant(), "quick": quick, "section": name, "files": files}
 
 
-def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print) -> dict:
+def run_section(spec: dict) -> dict:
+    """One section as a task (on a Dask worker): run in a folder of its own, its figures returned as
+    bytes for the client to write (workers need no access to the client's folder)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="rcq-study-") as tmp:
+        study = Study(tmp, spec["quick"], progress=lambda line: None)
+        t0 = time.perf_counter()
+        getattr(study, spec["name"])()
+        seconds = time.perf_counter() - t0
+        files = {}
+        for folder, _, names in os.walk(tmp):
+            for n in names:
+                full = os.path.join(folder, n)
+                with open(full, "rb") as fh:
+                    files[os.path.relpath(full, tmp)] = fh.read()
+    return {"section": study.results["sections"][spec["name"]], "claims": study.results["claims"],
+            "seconds": seconds, "files": files}
+
+
+def _write_files(out_dir: str, files: dict) -> None:
+    for rel, data in files.items():
+        path = os.path.join(out_dir, rel)
+        with io.atomic_path(path, os.path.splitext(rel)[1]) as tmp, open(tmp, "wb") as fh:
+            fh.write(data)
+
+
+def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print,
+              workers: int | None = None, scheduler: str | None = None) -> dict:
     """Run every section; a section finished before (its checkpoint in
     ``DIR/.sections/``, whose key, :func:`section_key`, equals this run's) is
     kept, not redone, so an interrupted study resumes where it stopped; one
     whose key differs is redone, and the line says what changed. ``fresh``
-    discards them all."""
+    discards them all. ``workers`` / ``scheduler``: the sections to redo run
+    as Dask tasks (:mod:`rcq.analysis.distribute`), each written here as it
+    finishes."""
+    from rcq.analysis import distribute
     from rcq.analysis import progress as bars
     from rcq.analysis.provenance import differences
 
+    distribute.check_flags(workers, scheduler)
     study = Study(out_dir, quick, progress)
     ckpt_dir = os.path.join(out_dir, ".sections")
     if fresh and os.path.isdir(ckpt_dir):
@@ -358,7 +390,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
 
         shutil.rmtree(ckpt_dir)
     os.makedirs(ckpt_dir, exist_ok=True)
-    seconds = {}
+    seconds, todo, done = {}, [], {}
     for k, name in enumerate(SECTIONS, 1):
         ckpt = os.path.join(ckpt_dir, f"{name}-{'quick' if quick else 'full'}.json")
         key = section_key(name, quick)
@@ -370,23 +402,39 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
             except (OSError, ValueError):
                 saved = None
         if saved is not None and saved.get("key") == key:
-            study.results["sections"][name] = saved["section"]
-            study.results["claims"].extend(saved["claims"])
-            seconds[name] = float(saved.get("seconds", 0.0))
+            done[name] = (saved["section"], saved["claims"], float(saved.get("seconds", 0.0)))
             progress(f"[{k}/{len(SECTIONS)}] {saved['section']['title']}: done before, kept")
             continue
         redo = "" if saved is None else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
-        n_claims = len(study.results["claims"])
-        t0 = time.perf_counter()
-        with bars.counting(f"[{k}/{len(SECTIONS)}] {name}"):
-            getattr(study, name)()
-        seconds[name] = time.perf_counter() - t0
+        todo.append((k, name, ckpt, key, redo))
+
+    def store(k, name, ckpt, key, redo, section, claims, took):
         with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-            json.dump({"key": key, "seconds": seconds[name], "section": study.results["sections"][name],
-                       "claims": study.results["claims"][n_claims:]}, fh, default=float)
+            json.dump({"key": key, "seconds": took, "section": section, "claims": claims}, fh, default=float)
+        done[name] = (section, claims, took)
         # Reported once its checkpoint is on disk: a section announced done is never redone.
-        progress(f"[{k}/{len(SECTIONS)}] {study.results['sections'][name]['title']} "
-                 f"({seconds[name]:.0f} s){redo}")
+        progress(f"[{k}/{len(SECTIONS)}] {section['title']} ({took:.0f} s){redo}")
+
+    if workers is None and not scheduler:
+        for k, name, ckpt, key, redo in todo:
+            n_claims = len(study.results["claims"])
+            t0 = time.perf_counter()
+            with bars.counting(f"[{k}/{len(SECTIONS)}] {name}"):
+                getattr(study, name)()
+            store(k, name, ckpt, key, redo, study.results["sections"][name], study.results["claims"][n_claims:],
+                  time.perf_counter() - t0)
+    else:
+        with distribute.executor(workers, scheduler) as ex, bars.bar(len(todo), "study", unit="section") as bar:
+            for i, out in ex.run(run_section, [{"name": t[1], "quick": quick} for t in todo]):
+                _write_files(out_dir, out["files"])
+                store(*todo[i], out["section"], out["claims"], out["seconds"])
+                bar.update(1)
+    # Sections and claims in the order of SECTIONS, whichever finished first.
+    study.results["sections"], study.results["claims"] = {}, []
+    for name in SECTIONS:
+        section, claims, seconds[name] = done[name]
+        study.results["sections"][name] = section
+        study.results["claims"].extend(claims)
     study.results["section_seconds"] = seconds
     study.write()
     return study.results

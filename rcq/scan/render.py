@@ -13,6 +13,7 @@ imageio-ffmpeg wheel).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import tempfile
@@ -100,7 +101,47 @@ def orbit_angles(n: int, azimuth: float = 0.0) -> list[float]:
     return [azimuth + 360.0 * k / n for k in range(n)]
 
 
-def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=None) -> dict:
+def _turn(scene, params, look: tuple, spp: int):
+    """One frame: the camera moved to ``look`` (origin, target, up), rendered; (8-bit sRGB, seconds)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.io.images import srgb8
+    from rcq.io.scene import render
+
+    origin, target, up = look
+    params["camera.to_world"] = mi.ScalarTransform4f().look_at(origin=list(origin), target=list(target),
+                                                               up=list(up))
+    params.update()
+    t0 = time.perf_counter()
+    img = render(scene, spp=spp)
+    dr.sync_thread()
+    return srgb8(img[..., :3]), time.perf_counter() - t0
+
+
+def orbit_frame(spec: dict):
+    """One frame of a turntable as a task (on a Dask worker): the scene loaded once per worker (kept by
+    its file's and its data's content) and traversed once; only the camera changes between frames."""
+    import mitsuba as mi
+
+    from rcq.analysis import distribute
+    from rcq.analysis.provenance import file_digest
+    from rcq.io.scene import scene_files
+
+    xml = spec["xml"]
+
+    def load():
+        distribute.check_file(xml, spec["sha256"])
+        scene = _load(xml)
+        return scene, mi.traverse(scene)
+
+    contents = tuple(file_digest(f) for f in [xml, *scene_files(xml, {})])
+    scene, params = distribute.cached(("orbit", xml, contents), load)
+    return _turn(scene, params, spec["look"], spec["spp"])
+
+
+def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=None, workers: int | None = None,
+                 scheduler: str | None = None) -> dict:
     """Render ``n`` views around the volume (azimuth steps of 360/n) into ``out`` (.mp4 or .gif).
 
     Returns ``seconds`` per frame (the first includes tracing and compiling
@@ -108,41 +149,49 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     The camera keeps one distance for the whole turn (the largest that
     frames the box from every angle); the light stays fixed, from above and
     a little in front (``settings.light_direction`` overrides it).
+    ``workers`` / ``scheduler``: the frames as Dask tasks
+    (:mod:`rcq.analysis.distribute`); the scene is then written into a
+    temporary folder beside ``out`` (where a cluster's workers on a shared
+    file system see it) and each worker loads it once.
     """
-    import drjit as dr
     import mitsuba as mi
 
-    from rcq.io.images import srgb8
-    from rcq.io.scene import render
+    from rcq.analysis import distribute
+    from rcq.analysis.provenance import file_digest
 
     ext = os.path.splitext(out)[1].lower()
     if ext not in MOVIE_EXTENSIONS:
         raise OptionError(f"--orbit writes a movie: the output must end in {' or '.join(MOVIE_EXTENSIONS)} "
                           f"(got {out!r})")
+    distribute.check_flags(workers, scheduler)
+    serial = workers is None and not scheduler
     # The light stays put while the camera turns (moving it would trace a new kernel): from above, a
     # little in front, so that every side is lit alike.
     s = dataclasses.replace(prep.settings, light_direction=prep.settings.light_direction or (0.0, -0.3, -1.0))
     prep = dataclasses.replace(prep, settings=s)
-    frames, seconds = [], []
-    with tempfile.TemporaryDirectory(prefix="rcq-orbit-") as tmp:
-        scene = _load(write(prep, os.path.join(tmp, "scene.xml")))
-        params = mi.traverse(scene)
-        key = "camera.to_world"
-        angles = orbit_angles(n, s.azimuth)
-        corners = prep.scan.corners()
-        dist = max(distance(corners, az, s.elevation, s.fov) for az in angles)  # no zooming during the turn
-        for k, az in enumerate(angles):
-            origin, target, up = camera(corners, az, s.elevation, s.fov, dist)
-            params[key] = mi.ScalarTransform4f().look_at(origin=origin.tolist(), target=target.tolist(),
-                                                         up=up.tolist())
-            params.update()
-            t0 = time.perf_counter()
-            img = render(scene, spp=s.spp)
-            dr.sync_thread()
-            seconds.append(time.perf_counter() - t0)
-            frames.append(srgb8(img[..., :3]))
-            if progress:
-                progress(f"frame {k + 1}/{n}: azimuth {az:g} in {seconds[-1]:.2f} s")
+    angles = orbit_angles(n, s.azimuth)
+    corners = prep.scan.corners()
+    dist = max(distance(corners, az, s.elevation, s.fov) for az in angles)  # no zooming during the turn
+    looks = [tuple(v.tolist() for v in camera(corners, az, s.elevation, s.fov, dist)) for az in angles]
+    frames, seconds = [None] * n, [None] * n
+    where = None if serial else os.path.dirname(os.path.abspath(out))
+    with tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp:
+        xml = write(prep, os.path.join(tmp, "scene.xml"))
+        if serial:
+            scene = _load(xml)
+            params = mi.traverse(scene)
+            results = ((k, _turn(scene, params, look, s.spp)) for k, look in enumerate(looks))
+            ex = contextlib.nullcontext()
+        else:
+            ex = distribute.executor(workers, scheduler)
+        with ex as cluster:
+            if not serial:
+                specs = [{"xml": xml, "sha256": file_digest(xml), "look": look, "spp": s.spp} for look in looks]
+                results = cluster.run(orbit_frame, specs)
+            for k, (frame, took) in results:
+                frames[k], seconds[k] = frame, took
+                if progress:
+                    progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s")
     write_movie(out, frames, fps)
     return {"frames": n, "seconds": seconds, "output": out, "images": frames, "azimuths": angles,
             "distance": dist}
