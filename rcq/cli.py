@@ -62,6 +62,17 @@ def _friendly(exc: BaseException) -> str:
     return _one_line(text) or type(exc).__name__
 
 
+def _interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` was caused by a KeyboardInterrupt (somewhere in its chain)."""
+    seen, visited = exc, set()
+    while seen is not None and id(seen) not in visited:
+        if isinstance(seen, KeyboardInterrupt):
+            return True
+        visited.add(id(seen))
+        seen = seen.__cause__ or seen.__context__
+    return False
+
+
 def _scene_file(arg: str) -> str:
     """A scene argument as a file: an existing path as given, else a bundled scene's name
     (``demo`` or ``demo.xml``, see :mod:`rcq.scenes`), its data generated on first use."""
@@ -473,6 +484,9 @@ def main(argv=None) -> int:
         print("rcq: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # one clear line instead of a traceback
+        if _interrupted(exc):  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
+            print("rcq: interrupted", file=sys.stderr)
+            return 130
         print(f"rcq: error: {_friendly(exc)}", file=sys.stderr)
         if os.environ.get("RCQ_DEBUG"):
             raise

@@ -390,23 +390,26 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
 
         shutil.rmtree(ckpt_dir)
     os.makedirs(ckpt_dir, exist_ok=True)
-    seconds, todo, done = {}, [], {}
-    for k, name in enumerate(SECTIONS, 1):
-        ckpt = os.path.join(ckpt_dir, f"{name}-{'quick' if quick else 'full'}.json")
-        key = section_key(name, quick)
-        saved = None
-        if os.path.isfile(ckpt):
-            try:
-                with open(ckpt, encoding="utf-8") as fh:
-                    saved = json.load(fh)
-            except (OSError, ValueError):
-                saved = None
-        if saved is not None and saved.get("key") == key:
-            done[name] = (saved["section"], saved["claims"], float(saved.get("seconds", 0.0)))
-            progress(f"[{k}/{len(SECTIONS)}] {saved['section']['title']}: done before, kept")
-            continue
-        redo = "" if saved is None else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
-        todo.append((k, name, ckpt, key, redo))
+    seconds, done = {}, {}
+
+    def pending():
+        """The sections to run (k, name, checkpoint, key, why), one at a time; the kept ones reported."""
+        for k, name in enumerate(SECTIONS, 1):
+            ckpt = os.path.join(ckpt_dir, f"{name}-{'quick' if quick else 'full'}.json")
+            key = section_key(name, quick)
+            saved = None
+            if os.path.isfile(ckpt):
+                try:
+                    with open(ckpt, encoding="utf-8") as fh:
+                        saved = json.load(fh)
+                except (OSError, ValueError):
+                    saved = None
+            if saved is not None and saved.get("key") == key:
+                done[name] = (saved["section"], saved["claims"], float(saved.get("seconds", 0.0)))
+                progress(f"[{k}/{len(SECTIONS)}] {saved['section']['title']}: done before, kept")
+                continue
+            redo = "" if saved is None else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
+            yield k, name, ckpt, key, redo
 
     def store(k, name, ckpt, key, redo, section, claims, took):
         with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
@@ -416,7 +419,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
         progress(f"[{k}/{len(SECTIONS)}] {section['title']} ({took:.0f} s){redo}")
 
     if workers is None and not scheduler:
-        for k, name, ckpt, key, redo in todo:
+        for k, name, ckpt, key, redo in pending():
             n_claims = len(study.results["claims"])
             t0 = time.perf_counter()
             with bars.counting(f"[{k}/{len(SECTIONS)}] {name}"):
@@ -424,6 +427,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
             store(k, name, ckpt, key, redo, study.results["sections"][name], study.results["claims"][n_claims:],
                   time.perf_counter() - t0)
     else:
+        todo = list(pending())
         with distribute.executor(workers, scheduler) as ex, bars.bar(len(todo), "study", unit="section") as bar:
             for i, out in ex.run(run_section, [{"name": t[1], "quick": quick} for t in todo]):
                 _write_files(out_dir, out["files"])
