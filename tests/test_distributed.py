@@ -266,3 +266,18 @@ def test_the_quick_study_on_two_workers(tmp_path, capsys):
             assert (out / src).is_file(), src
     assert cli.main(["study", "-o", str(out), "--quick"]) == 0  # serially: every section kept
     assert capsys.readouterr().out.count("done before, kept") == len(SECTIONS)
+
+
+def test_local_workers_share_the_cores_and_the_kernel_cache():
+    """--workers 2 on this machine: each worker gets cores/2 Dr.Jit threads (not all the cores, which
+    two workers would oversubscribe) and the client's kernel cache folder."""
+    import drjit as dr
+
+    cores = distribute.cores()
+    with distribute.executor(workers=2) as ex:
+        seen = [s for _, s in ex.run(distribute.probe, [{}] * 6)]
+    assert {s["threads"] for s in seen} == {max(1, cores // 2)}
+    assert dr.thread_count() >= cores or cores == 1  # the client's own is untouched
+    want = os.environ.get("DRJIT_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".drjit")
+    assert {s["cache_dir"] for s in seen} == {want}
+    assert {s["pid"] for s in seen} - {os.getpid()}  # other processes rendered

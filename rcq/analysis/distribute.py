@@ -119,6 +119,11 @@ def state() -> dict:
             "threads": dr.thread_count(), "cache_dir": os.environ.get("DRJIT_CACHE_DIR")}
 
 
+def probe(spec: dict) -> dict:
+    """A task that reports :func:`state` (``spec`` ignored)."""
+    return state()
+
+
 def _on_worker(fn: Callable, setup: dict | None, spec: dict):
     _setup(setup)
     STATE["tasks"] += 1
@@ -139,19 +144,12 @@ class Serial:
                 starting(i)
             yield i, _on_worker(fn, None, spec)
 
-    def describe(self) -> str:
-        return "in this process"
-
 
 class Dask:
     """Tasks on a Dask cluster; results yielded as they complete."""
 
     def __init__(self, client, setup: dict, address: str, workers: int | None):
         self.client, self.setup, self.address, self.workers = client, setup, address, workers
-
-    def describe(self) -> str:
-        n = len(self.client.scheduler_info(n_workers=-1).get("workers", {})) if self.client else 0
-        return f"on {n} Dask worker{'s' * (n != 1)} ({self.address})"
 
     def run(self, fn: Callable, specs: Iterable[dict], starting=None) -> Iterator[tuple[int, object]]:
         """``(index, fn(spec))`` as the tasks finish (``starting`` is not called: they all start at once)."""
