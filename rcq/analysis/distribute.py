@@ -96,6 +96,19 @@ def cached(key, make: Callable):
     return value
 
 
+def stamp(paths) -> tuple:
+    """A cheap key of files' versions (size and modification time, not their content): what a kept scene is
+    kept by, so that an edited file is loaded again without hashing a large volume for every task."""
+    out = []
+    for p in paths:
+        try:
+            st = os.stat(p)
+            out.append((os.path.abspath(p), st.st_size, st.st_mtime_ns))
+        except OSError:
+            out.append((os.path.abspath(p), None, None))
+    return tuple(out)
+
+
 def check_file(path: str, sha256: str | None) -> None:
     """Refuse a scene file this process cannot read or reads otherwise than the client did."""
     from rcq.analysis.provenance import file_digest

@@ -106,13 +106,11 @@ def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = N
         renderer = getattr(scene.integrator(), "renderer", None)
         return scene, renderer, None if renderer is None else renderer.options
 
-    from rcq.analysis.provenance import file_digest
     from rcq.io.scene import scene_files
 
-    # Kept by content: the scene file's and every file it loads (a long-lived worker sees edits).
-    contents = tuple(file_digest(f) for f in [scene_path, *scene_files(scene_path, scene_defs)])
-    scene, renderer, loaded = distribute.cached(
-        ("sweep", os.path.abspath(scene_path), contents, tuple(sorted(scene_defs.items()))), load)
+    # Kept while the scene file and every file it loads are unchanged (a long-lived worker sees edits).
+    files = distribute.stamp([scene_path, *scene_files(scene_path, scene_defs)])
+    scene, renderer, loaded = distribute.cached(("sweep", files, tuple(sorted(scene_defs.items()))), load)
     if opts and renderer is None:
         raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator "
                           "is not raycast")

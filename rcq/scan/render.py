@@ -125,7 +125,6 @@ def orbit_frame(spec: dict):
     import mitsuba as mi
 
     from rcq.analysis import distribute
-    from rcq.analysis.provenance import file_digest
     from rcq.io.scene import scene_files
 
     xml = spec["xml"]
@@ -135,8 +134,7 @@ def orbit_frame(spec: dict):
         scene = _load(xml)
         return scene, mi.traverse(scene)
 
-    contents = tuple(file_digest(f) for f in [xml, *scene_files(xml, {})])
-    scene, params = distribute.cached(("orbit", xml, contents), load)
+    scene, params = distribute.cached(("orbit", distribute.stamp([xml, *scene_files(xml, {})])), load)
     return _turn(scene, params, spec["look"], spec["spp"])
 
 
