@@ -36,9 +36,13 @@ class Grid:
     shape_id: str = ""
     #: what the lookup reads beyond the box: the gridvolume's wrap_mode, read from its lookups
     wrap: str = "clamp"
+    #: how it reads between voxel centres: the gridvolume's filter_type (trilinear, nearest), read alike
+    filter: str = "trilinear"
     #: the Mitsuba shape that holds the medium as its interior, and the medium
     shape: object = field(default=None, repr=False)
     medium: object = field(default=None, repr=False)
+    #: every shape whose interior is this medium (usually just ``shape``)
+    shapes: list = field(default_factory=list, repr=False)
     phase_g: float | None = 0.0  # HG g (0: isotropic); None: a phase function raycast does not know
     phase_name: str = "IsotropicPhaseFunction"
     #: the data as stored for the kernel (:class:`rcq.volume.lookup.DataLookup`), in ``data_format``
@@ -88,7 +92,7 @@ class Grid:
             self.data = padded[PAD:-PAD, PAD:-PAD, PAD:-PAD]
 
         try:
-            self.lookup = DataLookup(self.data, data_format, adopt=adopt, wrap=self.wrap)
+            self.lookup = DataLookup(self.data, data_format, adopt=adopt, wrap=self.wrap, filter=self.filter)
         except Exception:
             self.data_format = None  # nothing usable: the next render tries again (and says why)
             raise
@@ -151,20 +155,48 @@ def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     return np.full((1, 1, 1), sigma[0], dtype=np.float32), np.linalg.inv(to_world)
 
 
+def _no_volume() -> SceneError:
+    return SceneError(
+        "the scene has no volume. Add a shape (e.g. a 'cube') with a 'null' BSDF "
+        "whose 'interior' is a 'heterogeneous' medium with a 'gridvolume' as 'sigma_t'."
+    )
+
+
 def find_grid(scene, data_format: str = "float32") -> Grid:
-    """The scene's single medium as a grid (a homogeneous one: one voxel), checked, stored for its lookup."""
+    """The scene's single medium as a grid (a homogeneous one: one voxel), checked, stored for its lookup.
+
+    A scene with several media is refused here (naming their shapes); the
+    renderer reads them all with :func:`find_grids`."""
     shapes = volume_shapes(scene)
     if not shapes:
-        raise SceneError(
-            "the scene has no volume. Add a shape (e.g. a 'cube') with a 'null' BSDF "
-            "whose 'interior' is a 'heterogeneous' medium with a 'gridvolume' as 'sigma_t'."
-        )
+        raise _no_volume()
     if len(shapes) > 1:
         raise SceneError(
-            f"the scene has {len(shapes)} media ({', '.join(repr(s.id()) for s in shapes)}); the ray caster "
-            "renders exactly one"
+            f"the scene has {len(shapes)} media ({', '.join(repr(s.id()) for s in shapes)}); this reader "
+            "takes exactly one (the renderer reads several with find_grids)"
         )
-    shape = shapes[0]
+    return _grid_of(shapes[0], data_format)
+
+
+def find_grids(scene, data_format: str = "float32") -> list[Grid]:
+    """Every medium of the scene as a grid, in the order of its shapes: one per medium (a medium that is
+    the interior of several shapes is read once; its ``shape`` is the first, ``shapes`` all)."""
+    shapes = volume_shapes(scene)
+    if not shapes:
+        raise _no_volume()
+    grids: list[Grid] = []
+    for shape in shapes:
+        ptr = shape.interior_medium().ptr
+        same = [g for g in grids if g.medium.ptr == ptr]
+        if same:
+            same[0].shapes.append(shape)
+            continue
+        grids.append(_grid_of(shape, data_format))
+    return grids
+
+
+def _grid_of(shape, data_format: str) -> Grid:
+    """The interior medium of ``shape`` as a grid, checked, stored for its lookup."""
     med = shape.interior_medium()
     params = mi.traverse(med)
     homogeneous = med.class_name() == "HomogeneousMedium"
@@ -209,6 +241,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
         albedo=albedo,
         shape_id=shape.id(),
         shape=shape,
+        shapes=[shape],
         medium=med,
         phase_g=phase_g,
         phase_name=phase_name,
@@ -222,8 +255,9 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
 
 def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> None:
     """Compare our lookup with the medium's own sigma_t at random points beyond the grid's box (where a
-    rotated grid's bounding box and its wrap mode reach) and inside it; sets ``grid.wrap`` to the
-    gridvolume's wrap mode, the one whose twin matches Mitsuba there."""
+    rotated grid's bounding box and its wrap mode reach) and inside it; sets ``grid.filter`` and
+    ``grid.wrap`` to the gridvolume's ``filter_type`` and ``wrap_mode``, the pair whose twin
+    (:func:`lookup_ref`) matches Mitsuba there."""
     rng = np.random.default_rng(seed)
     inside = rng.uniform(0.02, 0.98, size=(n, 3))
     outside = rng.uniform(-1.6, 2.6, size=(8 * n, 3))
@@ -238,22 +272,24 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> No
         theirs = np.array(sigma_t)
         return theirs[0] if theirs.ndim == 2 else theirs
 
-    theirs = mitsuba(outside)
-    errs = {w: float(np.abs(trilinear_ref(grid.data, outside, w) * grid.scale - theirs).max())
-            for w in ("clamp", "repeat", "mirror")}  # the float64 twin: no lookup needed yet
-    found = [w for w, e in errs.items() if e <= tol]
+    # the filter: nearest lookups are voxel values; a point's voxel can flip at a cell face under float32
+    # rounding of the transform, so the probes keep clear of the faces (1e-3 voxel). Every pair of filter
+    # and wrap mode is tried on the points beyond the box and inside it together (data that is zero at
+    # the border cannot tell them apart beyond it).
+    res = np.array(grid.resolution, dtype=np.float64)
+    points = np.vstack([outside, inside])
+    points = points[np.all(np.abs((points * res) - np.round(points * res)) > 1e-3, axis=1)]
+    theirs = mitsuba(points)
+    errs = {(f, w): float(np.abs(lookup_ref(grid.data, points, w, f) * grid.scale - theirs).max(initial=0.0))
+            for f in ("trilinear", "nearest") for w in ("clamp", "repeat", "mirror")}  # the float64 twins
+    found = [fw for fw, e in errs.items() if e <= tol]
     if not found:
         raise SceneError(
-            "the gridvolume's lookups beyond its box match none of the wrap modes clamp, repeat, mirror "
-            f"(max differences {', '.join(f'{w} {e:.3g}' for w, e in errs.items())}); please report this scene"
+            "the grid as reconstructed disagrees with Mitsuba's own gridvolume: its lookups match none of "
+            "the filters trilinear, nearest with the wrap modes clamp, repeat, mirror (max differences "
+            f"{', '.join(f'{f}/{w} {e:.3g}' for (f, w), e in errs.items())}); please report this scene"
         )
-    grid.wrap = found[0]  # constant data matches all three: clamp, the default
-    err = float(np.abs(trilinear_ref(grid.data, inside, grid.wrap) * grid.scale - mitsuba(inside)).max())
-    if err > tol:
-        raise SceneError(
-            "the grid as reconstructed disagrees with Mitsuba's own gridvolume "
-            f"(max difference {err:.3g}, allowed {tol:.3g}); please report this scene"
-        )
+    grid.filter, grid.wrap = found[0]  # constant data matches all: trilinear and clamp, the defaults
 
 
 def _wrap_ref(i: np.ndarray, n: int, wrap: str) -> np.ndarray:
@@ -264,6 +300,23 @@ def _wrap_ref(i: np.ndarray, n: int, wrap: str) -> np.ndarray:
         q = np.mod(i, 2 * n)
         return np.where(q < n, q, 2 * n - 1 - q)
     return np.clip(i, 0, n - 1)
+
+
+def nearest_ref(data: np.ndarray, u: np.ndarray, wrap: str = "clamp") -> np.ndarray:
+    """float64 twin of the gridvolume's nearest lookup (``filter_type="nearest"``): the voxel
+    floor(N u) along each axis, wrapped (clamp: clipped) as Dr.Jit's ``tex_wrap``."""
+    data = np.asarray(data)
+    Z, Y, X = data.shape
+    u = np.asarray(u, dtype=np.float64)
+    out_shape = u.shape[:-1]
+    u = u.reshape(-1, 3)
+    idx = [_wrap_ref(np.floor(u[:, axis] * n).astype(np.int64), n, wrap) for axis, n in enumerate((X, Y, Z))]
+    return data[idx[2], idx[1], idx[0]].astype(np.float64).reshape(out_shape)
+
+
+def lookup_ref(data: np.ndarray, u: np.ndarray, wrap: str = "clamp", filter: str = "trilinear") -> np.ndarray:
+    """float64 twin of the gridvolume lookup with its ``filter_type`` and ``wrap_mode``."""
+    return nearest_ref(data, u, wrap) if filter == "nearest" else trilinear_ref(data, u, wrap)
 
 
 def trilinear_ref(data: np.ndarray, u: np.ndarray, wrap: str = "clamp") -> np.ndarray:
