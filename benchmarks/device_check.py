@@ -7,6 +7,10 @@
    The bricked lookup (``rcq.volume.packed.PackedLookup``, the default)
    must equal ``DataLookup`` bit for bit on the device too: value and
    gradient stencil, every storage format and wrap mode.
+   Physical single scattering with a constant environment in a sphere-shaped
+   medium (shadow rays walked with ``scene.ray_intersect`` inside the march:
+   nested recorded loops with ray tracing): Monte Carlo, so the image means
+   must agree within 2 %, with no NaN.
 2. Gradients: reverse mode (the adjoint replay) on a small scene must match
    the CPU's to 1e-4 of the largest entry (post, pre Goss); the cost of
    image + gradient against a forward render (256^3 at 512^2).
@@ -90,6 +94,32 @@ def _render_built(variant: str, build):
     d = build()
     d["sensor"]["sampler"] = {"type": "stratified", "sample_count": 1, "jitter": False}
     return np.array(mi.render(mi.load_dict(d), spp=1), dtype=np.float64)
+
+
+def _scatter_mean(variant: str, data) -> float:
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    T = mi.ScalarTransform4f
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 2.0, "env_samples": 2},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 16}},
+        "sun": {"type": "directional", "direction": [-0.5, -1, -0.3], "irradiance": {"type": "rgb", "value": 3.0}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.2}},
+        "ball": {"type": "sphere", "radius": 0.8, "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.8, "scale": 6.0, "phase": {"type": "hg", "g": 0.3},
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}}})
+    img = np.array(mi.render(scene, spp=16, seed=3), dtype=np.float64)
+    dr.sync_thread()
+    return float(img.mean()) if np.isfinite(img).all() else float("nan")
 
 
 def _gradient(variant: str, data, res: int, **integ):
@@ -216,7 +246,11 @@ def main(argv=None) -> int:
     small = sphere_density(48)
     ok = True
     for integ in ({"order": "post"}, {"order": "post", "shading": "phong"}, {"order": "pre", "interpolation": "goss"},
-                  {"order": "preintegrated"}, {"order": "post", "accumulation_bits": 12}):
+                  {"order": "preintegrated"}, {"order": "post", "accumulation_bits": 12},
+                  # error_target (issue 19): each ray's step from the block walk's bound
+                  {"order": "post", "error_target": 1.0 / 255.0, "samples_per_voxel": 0.5},
+                  {"order": "post", "error_target": 1.0 / 255.0, "compositing": "back_to_front",
+                   "empty_space_skipping": False}):
         _, _, _, ref = _render("llvm_ad_rgb", small, 32, **integ)
         _, _, _, img = _render(args.variant, small, 32, **integ)
         err = float(abs(img - ref).max())
@@ -235,6 +269,13 @@ def main(argv=None) -> int:
               f"{'ok' if passed else 'FAILED'}", flush=True)
     ok &= _check_packed(args.variant, out)
 
+    ref, got = _scatter_mean("llvm_ad_rgb", small), _scatter_mean(args.variant, small)
+    passed = bool(abs(got - ref) <= 0.02 * abs(ref))  # NaN fails
+    ok &= passed
+    out["checks"].append({"options": "physical, env scattering, sphere medium", "mean_llvm": ref,
+                          "mean_variant": got, "passed": passed})
+    print(f"{args.variant} against llvm_ad_rgb, environment scattering in a sphere: image mean {got:.5f} vs "
+          f"{ref:.5f} {'ok' if passed else 'FAILED'}", flush=True)
     # Gradients (issue 17): the replay's scatter-adds are atomics on the GPU; the same gradient as on the CPU.
     for integ in ({"order": "post"}, {"order": "pre", "interpolation": "goss"}):
         ref, _, _ = _gradient("llvm_ad_rgb", small, 32, **integ)
@@ -269,6 +310,25 @@ def main(argv=None) -> int:
               f"then {med * 1e3:.1f} ms/frame = {1.0 / med:.1f} frames/s", flush=True)
         if shading == "none":
             out["timings"].append(_bricks_vs_rows(scene_of(frame), frame, args.frames, n, res))
+    # issue 19: error_target's frame time beside f = 2, and the per-sample jumps over every empty block
+    from rcq.march.skip import Skipper
+
+    for label, integ in (("f=2", {}), ("error_target 1 LSB", {"error_target": 1.0 / 255.0,
+                                                              "samples_per_voxel": 0.5})):
+        for per_sample in (False, True):
+            Skipper.per_sample = per_sample
+            _, frame, first, _ = _render(args.variant, data, res, **integ)
+            times = []
+            for _ in range(max(3, args.frames // 2)):
+                t0 = time.perf_counter()
+                frame()
+                times.append(time.perf_counter() - t0)
+            med = statistics.median(times)
+            out["timings"].append({"grid": n, "image": res, "case": label, "per_sample_jumps": per_sample,
+                                   "first_frame_s": first, "frame_s": med})
+            print(f"{args.variant} {n}^3 at {res}^2, {label}, per-sample jumps {per_sample}: "
+                  f"{med * 1e3:.1f} ms/frame", flush=True)
+    Skipper.per_sample = False
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(out, fh, indent=2)

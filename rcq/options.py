@@ -140,6 +140,13 @@ OPTIONS: tuple[Option, ...] = (
     Option("shadow_samples_per_voxel", "float", 2.0,
            "rate of the shadow march of single scattering (physical mode, albedo > 0, directional or point "
            "lights), capped at `samples_per_voxel`", lo=0.5, hi=64.0, traverse=True),
+    Option("env_samples", "integer", 1,
+           "directions per march sample for the environment's single scattering (physical mode, albedo > 0, "
+           "a `constant` or `envmap` emitter): drawn from the phase function (and, for an `envmap`, as many "
+           "from the emitter, combined by the balance heuristic), each with a shadow march; unbiased. "
+           "0 = the environment's scattered light is left out (default 1: the most precision per second "
+           "measured, BENCHMARKS.md; at most 16: the kernel holds one shadow march per direction, use more "
+           "spp beyond)", lo=0, hi=16),
     Option("opacity_correction", "boolean", True,
            "false: every sample gets the opacity of a whole voxel length whatever the step (the error the "
            "report's section 3.3 corrects; for demonstrations)"),
@@ -148,6 +155,13 @@ OPTIONS: tuple[Option, ...] = (
            "or a `.json` TF file name), replacing the integrator's TF for that volume; the others use the "
            "integrator's"),
     Option("opacity_aov", "boolean", False, "also output the volume's opacity 1 - T as a channel after R, G, B"),
+    Option("error_target", "float", 0.0,
+           "0 = the uniform rate `samples_per_voxel`; > 0: the largest error of a pixel against the converged "
+           "image, in output units (1/255 = one 8-bit LSB): each ray's step is chosen from a bound on the "
+           "quadrature error summed over the 8^3-voxel blocks it crosses (`rcq.march.adaptive`), between "
+           "h/64 and h/`samples_per_voxel`; `order=\"post\"` with a `linear` or `window` TF, or physical "
+           "mode without scattering; refused with `pre`, `preintegrated`, `levoy` and opacity_correction=false",
+           lo=1e-6, hi=1.0, zero="uniform", affects=frozenset({"skip"})),
 )
 
 BY_NAME = {o.name: o for o in OPTIONS}
@@ -442,6 +456,16 @@ class RaycastOptions:
             if getattr(o.tf, "needs_gradient", False) or o.shading != "none":
                 raise OptionError("raycast: order='preintegrated' tabulates a 1D TF of the value only: it "
                                   "takes neither a 2D TF (levoy) nor shading")
+        if o.error_target > 0.0:
+            why = ("order='pre' (the bound needs the TF of the value)" if o.order == "pre" else
+                   "order='preintegrated' (its table holds one step length)" if o.order == "preintegrated" else
+                   "tf='levoy' (a 2D TF: the bound needs a TF of the value only)"
+                   if getattr(o.tf, "needs_gradient", False) else
+                   "opacity_correction=false (every sample weighs one voxel length whatever the step)"
+                   if not o.opacity_correction else "")
+            if why:
+                raise OptionError(f"raycast: 'error_target' chooses the step from a bound on the quadrature "
+                                  f"error of order='post' or physical mode; it cannot be used with {why}")
         if o.termination >= 1.0:
             raise OptionError("raycast: 'termination' must be below 1 (1 would stop every ray at once)")
 

@@ -27,13 +27,15 @@ import warnings
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from rcq.errors import OptionError, SceneError
+from rcq.march.adaptive import block_rates
 from rcq.march.adjoint import Replay
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
 from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
-from rcq.march.scatter import make_source
+from rcq.march.scatter import Scattering, ShapeExit, env_draw, make_source, ray_seed, with_environment
 from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
@@ -94,9 +96,20 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     if opts.physical and scatter is not None:
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
         source = make_source(grid, lights, scatter[0], scatter[1],
-                             dr.opaque(mi.Float, grid.voxel_length / f_shadow))
+                             dr.opaque(mi.Float, grid.voxel_length / f_shadow), exit=getattr(scatter, "exit", None))
     skipper = None
-    if opts.empty_space_skipping:  # the block bounds and the walk follow the wrap mode (rcq.march.skip)
+    if opts.error_target > 0.0:
+        if grid.wrap != "clamp":
+            raise SceneError(f"error_target bounds the error from per-block data ranges taken with clamped "
+                             f"borders; this gridvolume's wrap_mode is {grid.wrap!r}: use wrap_mode='clamp'")
+        if grid.filter != "trilinear":
+            raise SceneError(f"error_target bounds the error of trilinear data (its derivatives per block); this "
+                             f"gridvolume's filter_type is {grid.filter!r}: use filter_type='trilinear' or "
+                             "error_target=0")
+        # the block walk sums the error bound (rcq.march.adaptive); its flags skip only where skipping is on
+        key = opts.key("skip") + inputs + ("rates, skipping" if opts.empty_space_skipping else "rates")
+        skipper = caches["skip"].get(key, lambda: _rated_skipper(grid, opts, rgba, table))
+    elif opts.empty_space_skipping:  # the block bounds and the walk follow the wrap mode (rcq.march.skip)
         key = opts.key("skip") + inputs + (opts.key("table") if table is not None else "")
         skipper = caches["skip"].get(
             key, lambda: Skipper(empty_blocks(grid, opts, classified=rgba, table=table), grid.resolution,
@@ -108,6 +121,17 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
         with_color = classify is not None or table is not None or source is not None
     comp = composite.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination, with_color)
     return MarchPlan(grid, opts, comp, classify=classify, table=table, source=source, skipper=skipper)
+
+
+def _rated_skipper(grid: Grid, opts: RaycastOptions, rgba, table) -> Skipper:
+    """The block walk of ``error_target``: the bound's per-block rates, and the skipping flags
+    where ``empty_space_skipping`` is on (off: every block walked, none skipped)."""
+    rates = block_rates(grid, opts)
+    skips = opts.empty_space_skipping
+    empty = empty_blocks(grid, opts, classified=rgba, table=table) if skips else np.zeros(rates.shape[:3], bool)
+    rated = Skipper(empty, grid.resolution, rates=rates)
+    rated.skips = skips and rated.fraction > 0.0
+    return rated
 
 
 #: the integrator's traversed values that gradients reach, and what they replace
@@ -262,25 +286,35 @@ class VolumeRenderer:
         if g.albedo is None:
             warnings.warn("the medium's albedo is not a constant; physical mode renders "
                           "absorption only (no scattering)", stacklevel=3)
-        elif g.albedo != 0.0 and not scene_lights(scene):
+        elif g.albedo != 0.0 and not scene_lights(scene) and scene.environment() is None:
             warnings.warn(
-                f"albedo {g.albedo} but no 'directional' or 'point' emitter: physical mode "
-                "scatters only those lights' light (not the environment's), so none is added",
+                f"albedo {g.albedo} but no emitter that physical mode scatters ('directional', 'point', "
+                "'constant', 'envmap'), so no scattered light is added",
+                stacklevel=3,
+            )
+        elif g.albedo != 0.0 and scene.environment() is not None and self.options.env_samples == 0:
+            warnings.warn(
+                f"albedo {g.albedo} and an environment emitter, but env_samples=0: the environment's "
+                "scattered light is left out (volpath includes it)",
                 stacklevel=3,
             )
 
-    def scattering(self, scene, grid: Grid | None = None):
-        """(albedo, g) when single scattering is to be added to ``grid`` (the first), else None."""
+    def scattering(self, scene, grid: Grid | None = None) -> Scattering | None:
+        """What single scattering in ``grid`` (default: the first volume) needs (albedo, g, where shadow
+        rays leave the medium, whether the environment scatters: :class:`rcq.march.scatter.Scattering`)
+        when it is to be added, else None."""
         g = self._grid if grid is None else grid
         if not self.options.physical or not g.albedo or g.albedo is None:
             return None
-        if not scene_lights(scene):
+        environment = scene.environment() is not None and self.options.env_samples > 0
+        if not scene_lights(scene) and not environment:
             return None
         if g.phase_g is None:
             raise SceneError(
                 f"single scattering knows the 'isotropic' and 'hg' phase functions, not {g.phase_name}"
             )
-        return (float(g.albedo), float(g.phase_g))
+        exit = None if self._box_path else ShapeExit(scene, g.shape, g.medium)
+        return Scattering(float(g.albedo), float(g.phase_g), exit, environment)
 
     def _lights_and_view(self, scene):
         """The lights and the camera direction the options use (shading, scattering)."""
@@ -327,6 +361,21 @@ class VolumeRenderer:
                                scatter=self.scattering(scene, g), caches=c, with_color=True)
                      for g, c in zip(grids, self._volume_caches, strict=True)]
         return plans
+
+    def _with_environment(self, plan: MarchPlan, scene, ray, sampler, active) -> MarchPlan:
+        """``plan`` with the environment's single scattering added to its source (fresh directions
+        at every march sample from a seed per ray drawn here from ``sampler``; :mod:`rcq.march.scatter`),
+        or ``plan`` as it is where the scene has none (no environment, albedo 0, ``env_samples=0``,
+        no sampler)."""
+        sc = self.scattering(scene) if plan.source is not None else None
+        if sc is None or not sc.environment or sampler is None:
+            return plan
+        opts, grid = self.options, plan.grid
+        f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
+        draw = env_draw(scene.environment(), sc.g, opts.env_samples, ray_seed(sampler, active), active)
+        source = with_environment(plan.source, grid, draw, sc.albedo,
+                                  dr.opaque(mi.Float, grid.voxel_length / f_shadow), sc.exit)
+        return dataclasses.replace(plan, source=source)
 
     # -- gradients (rcq.march.adjoint) ------------------------------------------
     def gradient_inputs(self, scene) -> dict:
@@ -387,7 +436,9 @@ class VolumeRenderer:
             aopts = _AttachedOptions(opts, inputs)
             lights, view = self._lights_and_view(scene)
             plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=None)
-        plan.skipper = None
+        if plan.skipper is not None and plan.skipper.rates is None:
+            plan.skipper = None
+        # error_target: the walk that gives each ray its step stays (built here with no flags set)
         return plan
 
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None):
@@ -397,6 +448,11 @@ class VolumeRenderer:
         for gradients); ``replay``, ``keep``: see :func:`rcq.march.march.march`.
         Several volumes (one plan each) take :func:`rcq.march.march.march_volumes`."""
         plans = self.plans(scene) if plan is None else [plan]
+        if len(plans) == 1:
+            # the environment's single scattering (a seed per ray from the sampler: the replay of
+            # backward() draws the same directions from its clone's state); several volumes refuse
+            # scattering (plans())
+            plans = [self._with_environment(plans[0], scene, ray, sampler, active)]
         plan = plans[0]
         env = scene.environment()
         L_env = None
