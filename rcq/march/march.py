@@ -267,6 +267,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
         length = e - s
         t_mid = 0.5 * (s + e)
         v = v_ahead
+        i_next = i
         if ahead:
             # the next visit's counter, as the loop's end would step it (and then takes it from here)
             i_next = i + 1.0

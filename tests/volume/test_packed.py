@@ -194,6 +194,9 @@ def _kernel_ops(scene):
     {"tf": "linear", "compositing": "back_to_front", "jitter": True},
     {"tf": "linear", "accumulation_bits": 12, "opacity_correction": False},
     {"tf": "linear", "empty_space_skipping": False},
+    {"tf": "linear", "per_sample_jumps": True},
+    {"tf": "linear", "error_target": 1.0 / 255.0, "samples_per_voxel": 0.5},
+    {"tf": "none", "per_sample_jumps": True, "compositing": "back_to_front"},
     {"tf": "none"},
     {"tf": "none", "albedo": 0.7},
     {"tf": "linear", "shading": "phong"},
@@ -203,9 +206,11 @@ def test_read_ahead_changes_no_pixel(rng, monkeypatch, options):
     option's image bit for bit as the plain march does; it is in the kernel where it applies (the
     kernels differ) and absent where it does not (shaded: the same kernel)."""
     import rcq.march.march as march
+    from rcq.march.skip import Skipper
 
     options = dict(options)
     albedo = options.pop("albedo", 0.0)
+    monkeypatch.setattr(Skipper, "per_sample", options.pop("per_sample_jumps", False))
     data = np.abs(_grid(rng, "float32", shape=(9, 14, 12)))
     data[:, :, :4] = 0.0  # an empty slab: skipping has gaps to jump
     integ = {"type": "raycast", "samples_per_voxel": 1.7, **options}
