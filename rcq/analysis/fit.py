@@ -1,0 +1,425 @@
+"""Fitting a scene to images by gradient descent: TF reconstruction and density tomography.
+
+The two experiments of DiffDVR (Weiss and Westermann, "Differentiable Direct
+Volume Rendering", IEEE VIS 2021) and of Mitsuba's volume-optimisation
+tutorial, on the Mitsuba API a user scripts with:
+
+* ``params = mi.traverse(scene)``; the parameters to fit (by key) are
+  registered with ``mi.ad.Adam``; every iteration renders each view with
+  ``mi.render(scene, params, sensor=s, spp=..., seed=...)``, takes the
+  mean squared error against that view's target and calls ``dr.backward``
+  on it (one view at a time, so the memory is that of one view), then
+  ``opt.step()``, clamps each parameter to its allowed range and writes it
+  back with ``params.update(opt)``.
+* The loss of one iteration is the mean over views of
+  :math:`\\frac{1}{3HW}\\sum_{p,c} (I_{p,c} - T_{p,c})^2`.
+
+:func:`fit_tf` fits a linear TF's control-point colours and opacities
+(``integrator.tf_points_color``, ``integrator.tf_points_alpha``; their
+values, the data positions, stay). :func:`fit_parameters` is the general
+loop (any traversed keys, with a resolution schedule for grids as the
+tutorial's 16^3 -> 64^3). :func:`tf_error` measures a fitted TF against a
+known one. The errors of bad input name the parameter: a missing image, an
+image whose size is not the film's, a target count that is not the sensor
+count, nothing to fit.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from rcq.errors import OptionError, SceneError
+
+#: What ``rcq fit --fit`` accepts, and the traversed key (suffix) each names.
+TF_PARTS = {"color": "tf_points_color", "alpha": "tf_points_alpha"}
+
+
+@dataclass
+class FitResult:
+    """What a fit returns: per-iteration curves and the fitted values (NumPy)."""
+
+    keys: list
+    loss: list = field(default_factory=list)        # mean over views of the images' MSE, before each step
+    psnr_db: list = field(default_factory=list)     # mean over views, same images
+    flip: list = field(default_factory=list)        # (iteration, mean FLIP) where evaluated
+    seconds: list = field(default_factory=list)     # wall seconds of each iteration (render + backward + step)
+    extra: list = field(default_factory=list)       # (iteration, value) of the caller's `evaluate`
+    values: dict = field(default_factory=dict)      # key -> fitted value as NumPy
+    initial_images: list = field(default_factory=list)
+    final_images: list = field(default_factory=list)
+
+    def seconds_per_iteration(self, skip: int = 1) -> float:
+        """Median seconds per iteration, the first ``skip`` (kernel tracing) left out when there are more."""
+        s = self.seconds[skip:] if len(self.seconds) > skip else self.seconds
+        return float(np.median(s)) if s else float("nan")
+
+
+# -- input -------------------------------------------------------------------
+
+def film_size(sensor) -> tuple[int, int]:
+    w, h = sensor.film().size()
+    return int(w), int(h)
+
+
+def read_targets(paths, sensors) -> list[np.ndarray]:
+    """Target images (EXR, or PNG/JPEG taken as sRGB and made linear), one per sensor, checked."""
+    from rcq.io import images as io
+
+    paths = list(paths)
+    if not paths:
+        raise OptionError("fit: give at least one target image")
+    if len(paths) != len(sensors):
+        raise OptionError(f"fit: {len(paths)} target image(s) for {len(sensors)} sensor(s): give one image per "
+                          "sensor of the scene, in the scene's order, or the camera poses with --poses")
+    out = []
+    for p, s in zip(paths, sensors, strict=True):
+        if not os.path.isfile(p):
+            raise OptionError(f"fit: target image {p!r} does not exist")
+        ext = os.path.splitext(p)[1].lower()
+        if ext == ".exr":
+            img = io.read_exr(p)
+        elif ext in (".png", ".jpg", ".jpeg"):
+            img = _read_srgb(p)
+        else:
+            raise OptionError(f"fit: target image {p!r}: give an .exr, .png or .jpg file")
+        out.append(check_target(img, s, p))
+    return out
+
+
+def _read_srgb(path: str) -> np.ndarray:
+    import imageio.v3 as iio
+
+    a = np.asarray(iio.imread(path))
+    if a.ndim == 2:
+        a = np.repeat(a[..., None], 3, axis=2)
+    x = a[..., :3].astype(np.float64) / (65535.0 if a.dtype == np.uint16 else 255.0)
+    lin = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)  # the sRGB curve's inverse
+    return lin.astype(np.float32)
+
+
+def check_target(img, sensor, name: str = "target") -> np.ndarray:
+    a = np.asarray(img, dtype=np.float32)
+    if a.ndim == 2:
+        a = np.repeat(a[..., None], 3, axis=2)
+    if a.ndim != 3 or a.shape[2] < 3:
+        raise OptionError(f"fit: {name}: expected an RGB image, got shape {a.shape}")
+    w, h = film_size(sensor)
+    if a.shape[:2] != (h, w):
+        raise OptionError(f"fit: {name} is {a.shape[1]}x{a.shape[0]} pixels but the film is {w}x{h}: render "
+                          "the targets at the film's size or set the film's width and height")
+    a = a[..., :3]
+    if not np.all(np.isfinite(a)):
+        raise OptionError(f"fit: {name} holds NaN or infinite pixels")
+    return np.ascontiguousarray(a)
+
+
+def sensors_from_poses(poses, like) -> list:
+    """Sensors (perspective, the film and sampler of ``like``) at the given poses:
+    dicts with ``origin``, ``target``, ``up`` and optionally ``fov`` (degrees)."""
+    w, h = film_size(like)
+    out = []
+    for i, pose in enumerate(poses):
+        try:
+            origin, target = pose["origin"], pose["target"]
+        except (KeyError, TypeError):
+            raise OptionError(f"fit: pose {i + 1} needs 'origin' and 'target' (and optionally 'up', 'fov')") from None
+        out.append(mi.load_dict({
+            "type": "perspective", "fov": float(pose.get("fov", 30.0)),
+            "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=pose.get("up", [0, 0, 1])),
+            "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
+            "sampler": {"type": "independent", "sample_count": 1},
+        }))
+    return out
+
+
+def orbit_sensors(n: int, res: int, *, radius: float = 4.0, elevation: float = 20.0, fov: float = 40.0,
+                  target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0), pixel_filter: str = "box") -> list:
+    """``n`` perspective sensors evenly around the z axis at ``elevation`` degrees, ``res`` x ``res``."""
+    out = []
+    for k in range(n):
+        az = 2 * math.pi * k / n
+        el = math.radians(elevation)
+        o = [target[0] + radius * math.cos(el) * math.cos(az), target[1] + radius * math.cos(el) * math.sin(az),
+             target[2] + radius * math.sin(el)]
+        out.append(mi.load_dict({
+            "type": "perspective", "fov": fov,
+            "to_world": mi.ScalarTransform4f().look_at(origin=o, target=list(target), up=list(up)),
+            "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": pixel_filter}},
+            "sampler": {"type": "independent", "sample_count": 1},
+        }))
+    return out
+
+
+def find_key(params, suffix: str) -> str:
+    keys = [k for k in params.keys() if k == suffix or k.endswith("." + suffix)]
+    if len(keys) != 1:
+        return ""
+    return keys[0]
+
+
+def tf_keys(scene, parts=("color", "alpha")) -> list[str]:
+    """The traversed keys of the scene's linear TF for ``parts`` (``color``, ``alpha``), checked."""
+    parts = list(parts)
+    if not parts:
+        raise OptionError("fit: nothing to fit: name 'color', 'alpha' or both")
+    bad = [p for p in parts if p not in TF_PARTS]
+    if bad:
+        raise OptionError(f"fit: cannot fit {', '.join(map(repr, bad))}; these can be fitted: "
+                          f"{', '.join(TF_PARTS)}")
+    integ = scene.integrator()
+    tf = getattr(getattr(integ, "options", None), "tf", None)
+    if tf is None or getattr(tf, "kind", None) != "linear":
+        what = "no raycast integrator" if getattr(integ, "options", None) is None else \
+            "raycast in physical mode (no TF)" if tf is None else f"a {tf.kind!r} TF"
+        raise SceneError(f"fit: the scene has {what}; fitting a TF needs raycast with tf='linear' "
+                         "(control points in tf_points or a linear .json)")
+    params = mi.traverse(scene)
+    return [find_key(params, TF_PARTS[p]) for p in parts]
+
+
+def resample_tf(points: np.ndarray, entries: int) -> np.ndarray:
+    """A linear TF's points at ``entries`` evenly spaced values over the same range (np.interp)."""
+    pts = np.asarray(points, dtype=np.float64)
+    if entries < 2:
+        raise OptionError(f"fit: 'entries' must be at least 2 (got {entries})")
+    v = np.linspace(pts[0, 0], pts[-1, 0], entries) if len(pts) > 1 else np.linspace(0.0, 1.0, entries)
+    cols = [np.interp(v, pts[:, 0], pts[:, j]) for j in range(1, 5)]
+    return np.column_stack([v, *cols])
+
+
+def tf_error(fitted: np.ndarray, truth: np.ndarray, data: np.ndarray | None = None, n: int = 1024) -> dict:
+    """RMS errors of a fitted linear TF against the true one, over ``n`` values across their range.
+
+    ``alpha``: of the opacity; ``color``: of the premultiplied colour
+    ``alpha * rgb`` (a colour where the opacity is zero is invisible, hence
+    not identifiable from images); with ``data``, ``*_hist`` weigh each
+    value by the fraction of voxels there (values no voxel takes cannot be
+    recovered either)."""
+    f, t = np.asarray(fitted, np.float64), np.asarray(truth, np.float64)
+    v = np.linspace(min(f[0, 0], t[0, 0]), max(f[-1, 0], t[-1, 0]), n)
+
+    def ev(p):
+        rgb = np.stack([np.interp(v, p[:, 0], p[:, j]) for j in (1, 2, 3)], axis=1)
+        a = np.interp(v, p[:, 0], p[:, 4])
+        return rgb * a[:, None], a
+
+    (cf, af), (ct, at) = ev(f), ev(t)
+    out = {"alpha": float(np.sqrt(np.mean((af - at) ** 2))),
+           "color": float(np.sqrt(np.mean((cf - ct) ** 2)))}
+    if data is not None:
+        hist, edges = np.histogram(np.asarray(data, np.float64).ravel(), bins=n, range=(v[0], v[-1]))
+        w = hist / max(hist.sum(), 1)
+        out["alpha_hist"] = float(np.sqrt(np.sum(w * (af - at) ** 2)))
+        out["color_hist"] = float(np.sqrt(np.sum(w[:, None] * (cf - ct) ** 2) / 3))
+    return out
+
+
+# -- metrics -----------------------------------------------------------------
+
+def psnr(img: np.ndarray, ref: np.ndarray) -> float:
+    """PSNR in dB with the reference's peak as the signal (as :func:`rcq.analysis.compare.metrics`)."""
+    d = np.asarray(img, np.float64)[..., :3] - np.asarray(ref, np.float64)[..., :3]
+    mse = float(np.mean(d * d))
+    peak = max(float(np.max(ref[..., :3])), 1e-12)
+    return float("inf") if mse == 0 else 10 * math.log10(peak * peak / mse)
+
+
+def flip(img: np.ndarray, ref: np.ndarray) -> float:
+    """Mean LDR-FLIP (NVIDIA's ``flip-evaluator``) of the sRGB-encoded images (0: identical)."""
+    import flip_evaluator
+
+    from rcq.io import images as io
+
+    a = io.srgb8(ref).astype(np.float32) / 255.0
+    b = io.srgb8(img).astype(np.float32) / 255.0
+    return float(flip_evaluator.evaluate(a, b, "LDR")[1])
+
+
+# -- the loop ----------------------------------------------------------------
+
+def _clamped(value, lo, hi):
+    return value if lo is None and hi is None else dr.clip(value, -math.inf if lo is None else lo,
+                                                            math.inf if hi is None else hi)
+
+
+def render_views(scene, sensors, *, spp: int = 1, seed: int = 0, params=None) -> list[np.ndarray]:
+    """Plain renders of every view (NumPy, RGB), no gradients."""
+    out = []
+    with dr.suspend_grad():
+        for i, s in enumerate(sensors):
+            img = mi.render(scene, params, sensor=s, spp=spp, seed=seed + i)
+            out.append(np.array(img, dtype=np.float32)[..., :3])
+    return out
+
+
+def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, lr: float = 0.02, spp: int = 1,
+                   bounds: dict | None = None, schedule: dict | None = None, flip_every: int = 0,
+                   evaluate=None, progress=None, seed: int = 0, step: str = "iteration") -> FitResult:
+    """Fit the traversed parameters ``keys`` of ``scene`` to ``targets`` with Adam.
+
+    Args:
+        targets: one (H, W, 3) float array per sensor (linear radiance).
+        keys: keys of ``mi.traverse(scene)``.
+        sensors: the views (default: the scene's sensors).
+        bounds: key -> (lo, hi) each value is clamped to after every step
+            (``None`` for an open end).
+        schedule: iteration -> {key: shape}: at the start of that
+            iteration, the key's tensor is resampled (``dr.resample``,
+            linear) to ``shape`` (Adam's state for it starts afresh), as the
+            tutorial grows its grid.
+        step: ``"iteration"``: one Adam step per iteration on the gradient
+            summed over the views (DiffDVR's batch); ``"view"``: a step after
+            every view, as Mitsuba's volume tutorial does.
+        flip_every: compute the mean FLIP every so many iterations (and at
+            the last); 0: never.
+        evaluate: a function ``(params) -> float`` recorded every
+            ``flip_every`` iterations (e.g. the volume error).
+        progress: called once per iteration with the iteration's loss.
+    """
+    sensors = list(scene.sensors()) if sensors is None else list(sensors)
+    if not keys:
+        raise OptionError("fit: nothing to fit: name at least one parameter")
+    if iterations < 1:
+        raise OptionError(f"fit: 'iterations' must be at least 1 (got {iterations})")
+    if not (lr > 0 and math.isfinite(lr)):
+        raise OptionError(f"fit: 'learning rate' must be a positive number (got {lr})")
+    if step not in ("iteration", "view"):
+        raise OptionError(f"fit: 'step' must be 'iteration' or 'view' (got {step!r})")
+    if len(targets) != len(sensors):
+        raise OptionError(f"fit: {len(targets)} target image(s) for {len(sensors)} sensor(s)")
+    targets = [check_target(t, s, f"target {i + 1}") for i, (t, s) in enumerate(zip(targets, sensors, strict=True))]
+    params = mi.traverse(scene)
+    missing = [k for k in keys if k not in params]
+    if missing:
+        raise OptionError(f"fit: {', '.join(map(repr, missing))} not among the scene's parameters")
+    bounds, schedule = dict(bounds or {}), dict(schedule or {})
+    opt = mi.ad.Adam(lr=lr)
+    for k in keys:
+        opt[k] = params[k]
+    params.update(opt)
+    ref = [mi.TensorXf(t) for t in targets]
+    res = FitResult(keys=list(keys))
+    n = len(sensors)
+    for it in range(iterations):
+        for k, shape in schedule.get(it, {}).items():
+            opt[k] = dr.resample(opt[k], shape=tuple(shape), filter="linear")  # a new shape resets Adam's state
+            params.update(opt)
+        t0 = time.perf_counter()
+        loss_sum, psnrs, imgs = 0.0, [], []
+        for i, s in enumerate(sensors):
+            img = mi.render(scene, params, sensor=s, spp=spp, seed=seed + it * n + i)
+            rgb = img[:, :, :3] if img.shape[2] != 3 else img
+            loss = dr.mean(dr.square(rgb - ref[i]), axis=None)
+            dr.backward(loss)
+            loss_sum += float(loss.array[0])
+            im = np.array(dr.detach(rgb), dtype=np.float32)
+            imgs.append(im)
+            psnrs.append(psnr(im, targets[i]))
+            if step == "view" or i == n - 1:
+                opt.step()
+                for k in keys:
+                    lo, hi = bounds.get(k, (None, None))
+                    opt[k] = _clamped(opt[k], lo, hi)
+                params.update(opt)
+        dr.eval()
+        res.seconds.append(time.perf_counter() - t0)
+        res.loss.append(loss_sum / n)
+        res.psnr_db.append(float(np.mean(psnrs)))
+        if it == 0:
+            res.initial_images = imgs
+        last = it == iterations - 1
+        if flip_every and (it % flip_every == 0 or last):
+            res.flip.append((it, float(np.mean([flip(a, b) for a, b in zip(imgs, targets, strict=True)]))))
+            if evaluate is not None:
+                res.extra.append((it, float(evaluate(params))))
+        if progress is not None:
+            progress(res.loss[-1])
+    res.values = {k: np.array(params[k]) for k in keys}
+    res.final_images = render_views(scene, sensors, spp=spp, seed=seed + 7919, params=params)
+    return res
+
+
+def set_flat_tf(scene, color: float = 0.5, alpha: float = 0.05, parts=("color", "alpha")) -> None:
+    """The flat start: every control point's colour ``color`` (grey) and opacity ``alpha``."""
+    params = mi.traverse(scene)
+    k = len(scene.integrator().options.tf.points)
+    if "color" in parts:
+        params[find_key(params, TF_PARTS["color"])] = mi.Color3f(*(np.full(k, color, np.float32),) * 3)
+    if "alpha" in parts:
+        params[find_key(params, TF_PARTS["alpha"])] = mi.Float(np.full(k, alpha, np.float32))
+    params.update()
+
+
+def fit_tf(scene, targets, *, sensors=None, parts=("color", "alpha"), iterations: int = 100, lr: float = 0.02,
+           spp: int = 1, start: tuple | None = (0.5, 0.05), flip_every: int = 0, truth=None, data=None,
+           progress=None) -> tuple[FitResult, np.ndarray]:
+    """Fit the scene's linear TF (colours and/or opacities of its control points) to ``targets``.
+
+    ``start``: (colour, opacity) of the flat start, or ``None`` to start
+    from the scene's TF. ``truth``: the true (K, 5) points, to record
+    :func:`tf_error` (against ``data``'s histogram too, when given) every
+    ``flip_every`` iterations. Returns the result and the fitted (K, 5)
+    points (values kept, colours and opacities in [0, 1]).
+    """
+    keys = tf_keys(scene, parts)
+    if start is not None:
+        set_flat_tf(scene, *start, parts=parts)
+    evaluate = None
+    if truth is not None:
+        def evaluate(_params):
+            return tf_error(scene.integrator().options.tf.points, truth, data)["color"]
+    res = fit_parameters(scene, targets, keys, sensors=sensors, iterations=iterations, lr=lr, spp=spp,
+                         bounds={k: (0.0, 1.0) for k in keys}, flip_every=flip_every, evaluate=evaluate,
+                         progress=progress)
+    return res, np.array(scene.integrator().options.tf.points)
+
+
+def write_outputs(res: FitResult, folder: str, *, tf_points: np.ndarray | None = None, titles=None) -> dict:
+    """The fitted TF (``tf.json``, the form ``tf=`` and ``--preset`` read), ``loss.png``,
+    ``before_N.png``/``after_N.png``/``target_N.png`` and ``fit.json`` (the curves) in ``folder``."""
+    import json
+
+    from rcq.io import images as io
+    from rcq.optics.transfer import LinearTF
+
+    os.makedirs(folder, exist_ok=True)
+    out = {}
+    if tf_points is not None:
+        out["tf"] = os.path.join(folder, "tf.json")
+        with open(out["tf"], "w", encoding="utf-8") as fh:
+            json.dump(LinearTF(np.clip(tf_points, None, None)).to_json(), fh, indent=1)
+    for i, (a, b) in enumerate(zip(res.initial_images, res.final_images, strict=True)):
+        io.write_png(os.path.join(folder, f"before_{i}.png"), a)
+        io.write_png(os.path.join(folder, f"after_{i}.png"), b)
+    out["loss"] = os.path.join(folder, "loss.png")
+    loss_plot(res, out["loss"])
+    out["json"] = os.path.join(folder, "fit.json")
+    with open(out["json"], "w", encoding="utf-8") as fh:
+        json.dump({"keys": res.keys, "loss": res.loss, "psnr_db": res.psnr_db, "flip": res.flip,
+                   "seconds": res.seconds, "extra": res.extra,
+                   "seconds_per_iteration": res.seconds_per_iteration()}, fh, indent=1)
+    return out
+
+
+def loss_plot(res: FitResult, path: str, title: str = "fit") -> None:
+    from rcq.analysis.plots import _plt, _save
+
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(8, 3.2))
+    it = np.arange(len(res.loss))
+    ax[0].semilogy(it, np.maximum(res.loss, 1e-12))
+    ax[0].set(xlabel="iteration", ylabel="image MSE (mean over views)", title=title)
+    ax[1].plot(it, res.psnr_db, label="PSNR (dB)")
+    ax[1].set(xlabel="iteration", ylabel="PSNR (dB)")
+    if res.flip:
+        a2 = ax[1].twinx()
+        a2.plot(*zip(*res.flip, strict=True), "o-", color="C3", label="FLIP")
+        a2.set_ylabel("mean FLIP")
+    _save(fig, path)
