@@ -5,9 +5,8 @@ Mitsuba's volume-optimisation tutorial on an absorbing medium: 5 views at
 azimuths -90..54 degrees about y), a constant emitter seen through a
 heterogeneous medium with albedo 0, the true grid smooth blobs
 (``rcq.scenes.generate.blobs``, 64^3, peak 1, ``scale`` 4). The targets are
-rendered by ``rcq_exact`` (the exact optical depth of the trilinear
-interpolant, 64 spp of pixel jitter), so that neither integrator fits its
-own forward model. Each integrator starts from a 16^3 grid of 0.002 (the
+rendered by Mitsuba's ``volpath`` (``--target-spp``, default 1024), so that
+neither integrator fits its own forward model. Each integrator starts from a 16^3 grid of 0.002 (the
 tutorial's), Adam with the same learning rate, one step per view, values
 clamped to [1e-6, 1], the grid resampled to 64^3 at half the iterations.
 Reported: seconds per iteration (median, the first two of each resolution
@@ -28,7 +27,6 @@ import json
 import time
 
 import numpy as np
-
 from common import git_rev, machine
 
 
@@ -136,6 +134,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scale", type=float, default=4.0)
     ap.add_argument("--prb-spp", type=int, default=8, help="prbvolpath's samples per pixel (tutorial: 8)")
     ap.add_argument("--raycast-spp", type=int, default=1)
+    ap.add_argument("--target-spp", type=int, default=1024)
     ap.add_argument("--integrators", default="raycast,prbvolpath")
     ap.add_argument("--json", default="results-density-tomography.json")
     ap.add_argument("--figure", default="density_tomography.png")
@@ -151,10 +150,10 @@ def main(argv=None) -> int:
 
     truth = blobs((args.grid,) * 3, count=16, seed=5)
     sensors = tutorial_sensors(args.res)
-    ref_scene = mi.load_dict(scene_dict(truth, {"type": "rcq_exact"}, args.scale))
+    ref_scene = mi.load_dict(scene_dict(truth, {"type": "volpath", "max_depth": 64}, args.scale))
     t0 = time.perf_counter()
-    targets = fit.render_views(ref_scene, sensors, spp=64)
-    print(f"targets (rcq_exact, 64 spp) in {time.perf_counter() - t0:.1f} s")
+    targets = fit.render_views(ref_scene, sensors, spp=args.target_spp)
+    print(f"targets (volpath, {args.target_spp} spp) in {time.perf_counter() - t0:.1f} s")
     rows = []
     for name in args.integrators.split(","):
         spp = args.prb_spp if name == "prbvolpath" else args.raycast_spp

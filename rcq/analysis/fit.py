@@ -423,3 +423,27 @@ def loss_plot(res: FitResult, path: str, title: str = "fit") -> None:
         a2.plot(*zip(*res.flip, strict=True), "o-", color="C3", label="FLIP")
         a2.set_ylabel("mean FLIP")
     _save(fig, path)
+
+
+def tf_plot(curves: dict, path: str, title: str = "transfer function") -> None:
+    """Opacity against value for each named (K, 5) TF, and each TF's colour as a strip beneath."""
+    from rcq.analysis.plots import _plt, _save
+
+    plt = _plt()
+    n = len(curves)
+    fig, ax = plt.subplots(1 + n, 1, figsize=(6, 2.6 + 0.45 * n), gridspec_kw={"height_ratios": [6] + [1] * n})
+    v = None
+    for i, (name, pts) in enumerate(curves.items()):
+        p = np.asarray(pts, np.float64)
+        v = np.linspace(p[0, 0], p[-1, 0], 256)
+        ax[0].plot(v, np.interp(v, p[:, 0], p[:, 4]), label=name, color=f"C{i}")
+        rgb = np.stack([np.interp(v, p[:, 0], p[:, j]) for j in (1, 2, 3)], axis=1)
+        ax[1 + i].imshow(rgb[None], aspect="auto", extent=(v[0], v[-1], 0, 1))
+        ax[1 + i].set_yticks([])
+        ax[1 + i].set_ylabel(name, rotation=0, ha="right", va="center", fontsize=8)
+    ax[0].set(ylabel="opacity per voxel length", title=title)
+    ax[0].legend(fontsize=8)
+    for a in ax[1:-1]:
+        a.set_xticks([])
+    ax[-1].set_xlabel("data value")
+    _save(fig, path)
