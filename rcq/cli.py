@@ -1,4 +1,4 @@
-"""The ``rcq`` command line: ``rcq render|scene|sweep|compare|precision|bits|study|scenes ...``.
+"""The ``rcq`` command line: ``rcq render|scene|sweep|compare|precision|bits|study|scenes|fit ...``.
 
 Exit status: 0 on success, 2 on an error (bad input or usage), 1 when
 ``compare`` finds raycast and volpath disagree, 130 on an interrupt.
@@ -304,6 +304,30 @@ def cmd_bits(args) -> int:
     return 0
 
 
+def cmd_fit(args) -> int:
+    from rcq.analysis import progress
+    from rcq.analysis.fit import run_fit
+
+    _start(args)
+    opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
+    start = args.start if args.start in ("flat", "scene") else _numbers("--start", args.start, (2,))
+    with progress.bar(args.iterations, "fit", unit="iteration") as bar:
+        def step(loss):
+            bar.set_postfix_str(f"loss {loss:.3g}")
+            bar.update()
+
+        out = run_fit(_scene_file(args.scene), args.targets, args.output, poses=args.poses,
+                      defines=_defines(args.define), raycast_options=opts,
+                      parts=[p.strip() for p in args.fit.split(",")], iterations=args.iterations, lr=args.lr,
+                      spp=args.spp, entries=args.entries, start=start, progress=step)
+    res = out["result"]
+    names = ", ".join(k.rsplit(".", 1)[-1] for k in res.keys)
+    print(f"fitted {names} in {args.iterations} iterations ({res.seconds_per_iteration():.3f} s each): "
+          f"loss {res.loss[0]:.3g} -> {res.loss[-1]:.3g}, PSNR {res.psnr_db[0]:.1f} -> {res.psnr_db[-1]:.1f} dB "
+          f"-> {out['tf']}, {out['loss']}, {args.output}/after_*.png")
+    return 0
+
+
 def cmd_scenes(args) -> int:
     import rcq.scenes
 
@@ -434,6 +458,29 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--epsilon", type=float, required=True, help="smallest opacity (or 1 - largest), in (0, 1)")
     b.add_argument("--samples-per-voxel", type=float, required=True, help="f, samples per voxel (> 0)")
     b.set_defaults(func=cmd_bits)
+
+    f = sub.add_parser("fit", help="fit a scene's transfer function to target images (gradient descent, Adam)")
+    f.add_argument("scene", help="Mitsuba XML scene with raycast and a linear TF, or a bundled scene's name")
+    f.add_argument("targets", nargs="+", help="target images, one per sensor of the scene in its order (or per "
+                                              "--poses entry): .exr (linear) or .png/.jpg (sRGB), the film's size")
+    f.add_argument("-o", "--output", required=True,
+                   help="output folder: tf.json (the fitted TF), tf.png, loss.png, before/after/target_N.png, "
+                        "fit.json")
+    f.add_argument("--poses", default=None, metavar="JSON",
+                   help='camera poses instead of the scene\'s sensors: [{"origin": [x,y,z], "target": [x,y,z], '
+                        '"up": [x,y,z], "fov": 30}, ...], one per target')
+    f.add_argument("--fit", default="color,alpha", help="what to fit: color, alpha or color,alpha (default both)")
+    f.add_argument("--iterations", type=_positive, default=100, help="Adam steps (default 100)")
+    f.add_argument("--lr", type=float, default=0.02, help="Adam's learning rate (default 0.02)")
+    f.add_argument("--spp", type=_positive, default=1, help="samples per pixel while fitting (default 1)")
+    f.add_argument("--entries", type=_positive, default=None,
+                   help="resample the TF to N evenly spaced control points first (default: keep the scene's)")
+    f.add_argument("--start", default="flat",
+                   help="flat (grey 0.5, opacity 0.05), scene (the scene's TF), or 'COLOR,OPACITY' (default flat)")
+    f.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene defaults")
+    f.add_argument("--raycast", action="append", metavar="OPTION=VALUE", help="raycast options, e.g. shading=none")
+    _common(f)
+    f.set_defaults(func=cmd_fit)
 
     s = sub.add_parser("scenes", help="write the bundled scenes and their volume data (DIR/*.xml, DIR/data/*.vol)")
     s.add_argument("-o", "--output", "--out", default=None, metavar="DIR",

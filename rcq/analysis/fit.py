@@ -164,15 +164,21 @@ def find_key(params, suffix: str) -> str:
     return keys[0]
 
 
-def tf_keys(scene, parts=("color", "alpha")) -> list[str]:
-    """The traversed keys of the scene's linear TF for ``parts`` (``color``, ``alpha``), checked."""
-    parts = list(parts)
+def check_parts(parts) -> list[str]:
+    """``parts`` as a list, each one of :data:`TF_PARTS`, at least one."""
+    parts = [p for p in parts if p]
     if not parts:
-        raise OptionError("fit: nothing to fit: name 'color', 'alpha' or both")
+        raise OptionError("fit: nothing to fit: name 'color', 'alpha' or both (--fit color,alpha)")
     bad = [p for p in parts if p not in TF_PARTS]
     if bad:
         raise OptionError(f"fit: cannot fit {', '.join(map(repr, bad))}; these can be fitted: "
                           f"{', '.join(TF_PARTS)}")
+    return parts
+
+
+def tf_keys(scene, parts=("color", "alpha")) -> list[str]:
+    """The traversed keys of the scene's linear TF for ``parts`` (``color``, ``alpha``), checked."""
+    parts = check_parts(parts)
     integ = scene.integrator()
     tf = getattr(getattr(integ, "options", None), "tf", None)
     if tf is None or getattr(tf, "kind", None) != "linear":
@@ -447,3 +453,79 @@ def tf_plot(curves: dict, path: str, title: str = "transfer function") -> None:
         a.set_xticks([])
     ax[-1].set_xlabel("data value")
     _save(fig, path)
+
+
+def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = None, defines: dict | None = None,
+            raycast_options: dict | None = None, parts=("color", "alpha"), iterations: int = 100,
+            lr: float = 0.02, spp: int = 1, entries: int | None = None, start="flat", progress=None) -> dict:
+    """``rcq fit``: fit the TF of the scene at ``scene_path`` to the target images; write the results to ``output``.
+
+    Args:
+        target_paths: one image per view (EXR linear, PNG/JPEG sRGB), in the
+            order of the scene's sensors, or of ``poses``.
+        poses: a JSON file: a list of ``{"origin": [x, y, z], "target": [...],
+            "up": [...], "fov": degrees}``, one per target (the film's size
+            and filter are the scene's first sensor's).
+        parts: ``color``, ``alpha`` or both.
+        entries: resample the scene's TF to this many evenly spaced control
+            points before fitting (``None``: keep its points).
+        start: ``"flat"`` (colour 0.5 grey, opacity 0.05 everywhere), ``"scene"``
+            (the scene's TF), or (colour, opacity).
+    Writes ``tf.json`` (a linear TF: ``tf="tf.json"`` in a scene, ``--preset
+    tf.json``), ``tf.png`` (start and fitted), ``loss.png``, ``before_N.png``,
+    ``after_N.png``, ``target_N.png`` and ``fit.json``.
+    """
+    import json
+
+    from rcq.io import images as io
+    from rcq.io.scene import load_scene_with
+
+    parts = check_parts(parts)
+    if os.path.exists(output) and not os.path.isdir(output):
+        raise OptionError(f"fit: -o must name a folder (got the file {output!r})")
+    scene = load_scene_with(scene_path, defines or {})
+    integ = scene.integrator()
+    if raycast_options:
+        if getattr(integ, "renderer", None) is None:
+            raise OptionError("fit: --raycast sets options of the raycast integrator; this scene's integrator is "
+                              f"{type(integ).__name__}")
+        integ.set_options(**raycast_options)
+    tf_keys(scene, parts)  # the scene can be fitted (raycast, linear TF), before anything is read
+    if poses:
+        if not os.path.isfile(poses):
+            raise OptionError(f"fit: --poses file {poses!r} does not exist")
+        try:
+            with open(poses, encoding="utf-8") as fh:
+                pose_list = json.load(fh)
+        except json.JSONDecodeError as exc:
+            raise OptionError(f"fit: --poses file {poses!r} is not valid JSON: {exc}") from None
+        if not isinstance(pose_list, list) or not pose_list:
+            raise OptionError(f"fit: --poses file {poses!r} must hold a list of poses")
+        sensors = sensors_from_poses(pose_list, scene.sensors()[0])
+    else:
+        sensors = list(scene.sensors())
+    targets = read_targets(target_paths, sensors)
+    if entries is not None:
+        integ.set_options(tf_points="; ".join(" ".join(f"{x:.9g}" for x in row)
+                                              for row in resample_tf(integ.options.tf.points, entries)))
+    before = np.array(integ.options.tf.points)
+    if start == "flat":
+        start = (0.5, 0.05)
+    elif start == "scene":
+        start = None
+    res, fitted = fit_tf(scene, targets, sensors=sensors, parts=parts, iterations=iterations, lr=lr, spp=spp,
+                         start=start, flip_every=max(1, iterations // 10), progress=progress)
+    start_pts = before.copy()
+    if start is not None:
+        if "color" in parts:
+            start_pts[:, 1:4] = start[0]
+        if "alpha" in parts:
+            start_pts[:, 4] = start[1]
+    out = write_outputs(res, output, tf_points=fitted)
+    for i, t in enumerate(targets):
+        io.write_png(os.path.join(output, f"target_{i}.png"), t)
+    out["tf_plot"] = os.path.join(output, "tf.png")
+    tf_plot({"start": start_pts, "fitted": fitted}, out["tf_plot"])
+    out["result"] = res
+    out["points"] = fitted
+    return out

@@ -1,0 +1,163 @@
+"""rcq fit and the fitting experiments: a TF recovered from images it rendered, the errors, tiny runs.
+
+Gradients come from raycast's adjoint replay (mi.render(scene, params) +
+dr.backward); their correctness is tested against finite differences
+elsewhere (tests/test_gradients.py). Here: that the loop built on them
+finds what made the targets.
+"""
+
+import json
+import os
+import runpy
+import sys
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq import cli
+from rcq.analysis import fit
+from rcq.io.images import read_exr, write_exr
+from rcq.io.scene import load_scene
+from rcq.optics import transfer
+from rcq.scenes import path as scene_path
+
+BENCH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks")
+RES = ["-D", "res=24"]
+
+
+def _demo_truth():
+    return np.array(load_scene(scene_path("demo.xml"), res=24).integrator().options.tf.points)
+
+
+@pytest.fixture(scope="module")
+def target(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fit")
+    out = folder / "target.exr"
+    assert cli.main(["render", "demo", "-o", str(out), *RES, "--spp", "4", "-q"]) == 0
+    return folder, out
+
+
+def test_fit_recovers_the_tf_it_rendered(target, capsys):
+    folder, tgt = target
+    out = folder / "out"
+    rc = cli.main(["fit", "demo", str(tgt), "-o", str(out), *RES, "--iterations", "60", "--lr", "0.05",
+                   "--spp", "4", "-q"])
+    assert rc == 0, capsys.readouterr().err
+    log = json.loads((out / "fit.json").read_text(encoding="utf-8"))
+    # The flat start (grey 0.5, opacity 0.05) is far from the demo's TF; 60 Adam steps bring the image
+    # MSE down by more than 20x (measured: about 150x on 2026-12-14).
+    assert log["loss"][0] / log["loss"][-1] > 20
+    fitted = transfer.load(str(out / "tf.json"))  # the file reads back as a TF rcq renders
+    truth = _demo_truth()
+    np.testing.assert_array_equal(fitted.points[:, 0], truth[:, 0])  # the control points' values stay
+    params = mi.traverse(load_scene(scene_path("demo.xml"), res=8))
+    data = np.array(params[fit.find_key(params, "sigma_t.data")])
+    start = truth.copy()
+    start[:, 1:4], start[:, 4] = 0.5, 0.05
+    e0, e1 = fit.tf_error(start, truth, data), fit.tf_error(fitted.points, truth, data)
+    # Where the data are (the histogram weights), the fitted TF is 3x closer to the truth than the start.
+    assert e1["alpha_hist"] < e0["alpha_hist"] / 3 and e1["color_hist"] < e0["color_hist"] / 3, (e0, e1)
+    for name in ("loss.png", "tf.png", "before_0.png", "after_0.png", "target_0.png"):
+        assert (out / name).stat().st_size > 0
+
+
+def test_fitting_only_colour_leaves_the_opacities_as_the_scene_has_them(target):
+    folder, tgt = target
+    out = folder / "colour"
+    assert cli.main(["fit", "demo", str(tgt), "-o", str(out), *RES, "--iterations", "3", "--fit", "color",
+                     "--start", "0.5,0.05", "-q"]) == 0
+    pts = transfer.load(str(out / "tf.json")).points
+    np.testing.assert_allclose(pts[:, 4], _demo_truth()[:, 4], atol=1e-7)
+    assert not np.allclose(pts[:, 1:4], _demo_truth()[:, 1:4], atol=0.01)  # the colours did move (from grey)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["demo", "missing.exr"], "target image 'missing.exr' does not exist"),
+    (["demo", "{small}"], "is 8x8 pixels but the film is 24x24"),
+    (["demo", "{tgt}", "{tgt}"], "2 target image(s) for 1 sensor(s)"),
+    (["demo", "{tgt}", "--fit", ""], "nothing to fit"),
+    (["demo", "{tgt}", "--fit", "color,beta"], "cannot fit 'beta'; these can be fitted: color, alpha"),
+    (["absorb", "{tgt}"], "raycast in physical mode (no TF)"),
+    (["demo", "{tgt}", "--lr", "-1"], "'learning rate' must be a positive number"),
+    (["demo", "{tgt}", "--poses", "nowhere.json"], "--poses file 'nowhere.json' does not exist"),
+    (["demo", "{tgt}", "--start", "1,2,3"], "--start expects 2 numbers"),
+])
+def test_bad_input_is_one_clear_line(target, tmp_path, capsys, args, message):
+    folder, tgt = target
+    small = tmp_path / "small.exr"
+    write_exr(str(small), np.zeros((8, 8, 3), np.float32))
+    args = [a.format(tgt=tgt, small=small) for a in args]
+    rc = cli.main(["fit", *args, "-o", str(tmp_path / "out"), *RES, "--iterations", "1", "-q"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and message in err, err
+
+
+def test_poses_give_the_views(target, tmp_path):
+    """A pose file with the scene's own camera fits as the scene's sensor does (same first image)."""
+    folder, tgt = target
+    poses = tmp_path / "poses.json"
+    poses.write_text(json.dumps([{"origin": [2.6, 1.6, 3.2], "target": [0, 0, 0], "up": [0, 1, 0], "fov": 32}]),
+                     encoding="utf-8")
+    out_a, out_b = tmp_path / "a", tmp_path / "b"
+    for out, extra in ((out_a, []), (out_b, ["--poses", str(poses)])):
+        assert cli.main(["fit", "demo", str(tgt), "-o", str(out), *RES, "--iterations", "2", "-q", *extra]) == 0
+    a, b = (json.loads((o / "fit.json").read_text(encoding="utf-8"))["loss"] for o in (out_a, out_b))
+    np.testing.assert_allclose(a, b, rtol=1e-4)
+
+
+def test_png_targets_are_taken_as_srgb(tmp_path):
+    """A PNG's 8-bit sRGB codes come back as linear radiance (to within the 8-bit step)."""
+    from rcq.io.images import write_png
+
+    img = np.linspace(0, 1, 24 * 24 * 3, dtype=np.float32).reshape(24, 24, 3)
+    write_png(str(tmp_path / "t.png"), img)
+    sensor = load_scene(scene_path("demo.xml"), res=24).sensors()[0]
+    back = fit.read_targets([str(tmp_path / "t.png")], [sensor])[0]
+    # sRGB's steepest step in linear units is at the top: (1 - (254.5/255 -> linear)) ~ 0.004.
+    assert np.max(np.abs(back - img)) < 0.005
+
+
+def test_tf_error_hard_cases():
+    t = np.array([[0, 0, 0, 0, 0], [1, 1, 1, 1, 1.0]])
+    assert fit.tf_error(t, t) == {"alpha": 0.0, "color": 0.0}
+    # Opacity off by 0.5 everywhere, colour 1: premultiplied colour off by 0.5 too.
+    f = t.copy()
+    f[:, 4] = np.clip(t[:, 4] + 0.5, 0, 1)
+    f[0, 1:4] = 1.0
+    e = fit.tf_error(f, t, n=2)  # at v = 0: alpha 0.5 vs 0, colour 1*0.5 vs 0; at v = 1: 1 vs 1
+    assert e["alpha"] == pytest.approx(np.sqrt(0.25 / 2)) and e["color"] == pytest.approx(np.sqrt(0.25 / 2))
+    # A colour under zero opacity is invisible: it costs nothing (opacity 0 over all of [0, 0.5]).
+    t3 = np.array([[0, 0, 0, 0, 0], [0.5, 0, 0, 0, 0], [1, 1, 1, 1, 1.0]])
+    g = t3.copy()
+    g[0, 1:4] = 0.7
+    assert fit.tf_error(g, t3)["color"] == 0.0
+    g[1, 1:4] = 0.7  # ... but not where the opacity rises from it (between 0.5 and 1)
+    assert fit.tf_error(g, t3)["color"] > 0.01
+
+
+def _bench(name, *args):
+    sys.path.insert(0, BENCH)
+    try:
+        sys.argv = [name, *args]
+        with pytest.raises(SystemExit) as exc:
+            runpy.run_path(os.path.join(BENCH, name), run_name="__main__")
+        assert exc.value.code == 0
+    finally:
+        sys.path.remove(BENCH)
+
+
+def test_experiments_run_at_a_tiny_size(tmp_path):
+    j = tmp_path / "r.json"
+    _bench("density_tomography.py", "--iterations", "4", "--res", "12", "--grid", "16", "--target-spp", "4",
+           "--prb-spp", "1", "--json", str(j), "--figure", str(tmp_path / "d.png"))
+    rows = {r["integrator"]: r for r in json.loads(j.read_text(encoding="utf-8"))["rows"]}
+    assert set(rows) == {"raycast", "prbvolpath"}
+    assert rows["raycast"]["loss"][-1] < rows["raycast"]["loss"][0]
+    _bench("tf_reconstruction.py", "--res", "12", "--views", "2", "--iterations", "3", "--entries", "8",
+           "--eval-every", "2", "--json", str(j), "--figure", str(tmp_path / "t.png"))
+    r = json.loads(j.read_text(encoding="utf-8"))
+    assert len(r["loss"]) == 3 and len(r["flip"]) == 2 and len(r["tf_error"]) == 2
+    _bench("grad_cost.py", "--res", "12", "--repeats", "1", "--json", str(j))
+    assert all(row["ratio"] > 0 for row in json.loads(j.read_text(encoding="utf-8"))["rows"])
+    assert read_exr  # (imported for the fixture's files)
