@@ -6,8 +6,12 @@ azimuths -90..54 degrees about y), a constant emitter seen through a
 heterogeneous medium with albedo 0, the true grid smooth blobs
 (``rcq.scenes.generate.blobs``, 64^3, peak 1, ``scale`` 4). The targets are
 rendered by Mitsuba's ``volpath`` (``--target-spp``, default 1024), so that
-neither integrator fits its own forward model. Each integrator starts from a 16^3 grid of 0.002 (the
-tutorial's), Adam with the same learning rate, one step per view, values
+neither integrator fits its own forward model. Each integrator starts from the same 16^3 grid of 0.002
+(the tutorial's level) times 1 + U[0, 1) (seeded): from the tutorial's
+uniform grid prbvolpath's gradient is exactly zero on an absorbing medium
+(its majorant is then the density itself, so delta tracking meets no null
+collisions, which is where its absorption gradient comes from; measured,
+and nonzero once the grid is not uniform). Adam with the same learning rate, one step per view, values
 clamped to [1e-6, 1], the grid resampled to 64^3 at half the iterations.
 Reported: seconds per iteration (median, the first two of each resolution
 left out), the final image error against the targets (MSE, PSNR, rendered
@@ -72,7 +76,7 @@ def run(name: str, truth: np.ndarray, targets, sensors, *, iterations: int, lr: 
 
     from rcq.analysis import fit
 
-    start = np.full((start_res,) * 3, 0.002, np.float32)
+    start = (0.002 * (1.0 + np.random.default_rng(7).uniform(0, 1, (start_res,) * 3))).astype(np.float32)
     scene = mi.load_dict(scene_dict(start, INTEGRATORS[name], scale))
     key = fit.find_key(mi.traverse(scene), "sigma_t.data")
     n = truth.shape[0]
@@ -96,7 +100,7 @@ def run(name: str, truth: np.ndarray, targets, sensors, *, iterations: int, lr: 
             "final_image_mse": mse,
             "final_psnr_db": float(np.mean([fit.psnr(a, b) for a, b in zip(finals, targets, strict=True)])),
             "volume_rmse": float(np.sqrt(np.mean((grid - truth) ** 2))),
-            "volume_rmse_start": float(np.sqrt(np.mean((0.002 - truth) ** 2))),
+            "volume_rmse_start": float(np.sqrt(np.mean((0.003 - truth) ** 2))),
             "_final_images": finals, "_grid": grid}
 
 
