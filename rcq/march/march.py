@@ -60,6 +60,8 @@ class MarchPlan:
     table: object = None
     source: object = None
     skipper: Skipper | None = None
+    #: the loop's Dr.Jit mode: None (symbolic, one kernel) or "evaluated" (forward-mode AD needs it)
+    loop_mode: str | None = None
 
 
 def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool, preintegrated: bool,
@@ -190,17 +192,18 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     i = (n - j_hi) if reverse else mi.Float(j_lo)
     i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
-    while dr.hint(active, label="rcq_march"):
+    loop_mode = plan.loop_mode
+    while dr.hint(active, label="rcq_march", mode=loop_mode):
         j = n - 1.0 - i if reverse else i
         s, e = segments.bounds(j, t0, t1, dt, n, offset)
         length = e - s
         t_mid = 0.5 * (s + e)
         with dr.resume_grad(when=replay_step is not None):
-            tau, color, alpha, v_carried = _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e,
+            tau, color, alpha, v_carried, after = _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e,
                                                     length, t_mid, v_carried, reverse, sigma_scale, inv_h, dt,
                                                     corrected, h, replay_step is not None)
         if replay_step is not None:
-            acc = replay_step(acc, tau, color)
+            acc = replay_step(acc, tau, color, after)
         else:
             acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length) if comp.uses_alpha else None)
         taken += 1.0
@@ -218,9 +221,12 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
     """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
 
     Replaying, the pre-integrated front value is the carried one (the primal's
-    bits) with the gradient of its own lookup added: the state stays detached.
+    bits) with the gradient of its own lookup added: the state stays detached;
+    the single-scattering source is evaluated detached (its shadow march is a
+    loop of its own) and ``after(w_c)`` back-propagates the replay's colour
+    weight through the shadow marches. ``after`` is None otherwise.
     """
-    alpha = None
+    alpha, after = None, None
     if table_lookup is not None:
         v_new = lookup.eval(a + b * (s if reverse else e))[0]
         if replaying:  # front to back only: the carried value is the front one
@@ -241,5 +247,11 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         tau = dr.maximum(lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (length if corrected else h)
         color = None
         if source is not None:
-            color = source(dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
-    return tau, color, alpha, v_carried
+            x = dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o))
+            if replaying:
+                with dr.suspend_grad():
+                    color = source(x, V)
+                after = lambda w_c, x=x: source.backward(x, V, w_c)  # noqa: E731
+            else:
+                color = source(x, V)
+    return tau, color, alpha, v_carried, after
