@@ -10,8 +10,9 @@ stored numbers.
 Sections (the report's figures in brackets): sampling rate for both orders
 (4-5), the thin window on tilted layers (3, 6-7), view dependency (8-9),
 accumulation buffer and storage precision (10-13, 3.4), self-occlusion
-(14-15), a real scan (MNI152), pre-integration (beyond the report), and the
-check against Mitsuba's volpath; then the table "the report says / we
+(14-15), a real scan (MNI152), pre-integration (beyond the report), the
+check against Mitsuba's volpath, and a TF recovered from images by gradient
+descent (beyond the report: DiffDVR's experiment, small); then the table "the report says / we
 measure / agree?".
 """
 
@@ -258,6 +259,45 @@ class Study:
                    f"agrees with volpath: p pixel {ag['p_pixel']:.3g}, p mean {ag['p_mean']:.3g}",
                    "yes" if ag["passed"] else "no")
 
+    def fit(self):
+        """DiffDVR's TF reconstruction, small: the demo's TF from a flat start, fitted to its own images."""
+        import mitsuba as mi
+
+        from rcq.analysis import fit
+        from rcq.analysis.plots import image_strip
+
+        res, views, iterations = (32, 2, 30) if self.quick else (96, 4, 100)
+        scene = load_scene(_scene("demo.xml"), res=str(res), f="1")
+        truth = np.array(scene.integrator().options.tf.points)
+        sensors = fit.orbit_sensors(views, res, radius=4.5, elevation=20, fov=32, up=(0, 1, 0))
+        targets = fit.render_views(scene, sensors, spp=4)
+        params = mi.traverse(scene)
+        data = np.array(params[fit.find_key(params, "sigma_t.data")])
+        out, fitted = fit.fit_tf(scene, targets, sensors=sensors, iterations=iterations, lr=0.03,
+                                 flip_every=max(1, iterations // 5))
+        start = truth.copy()
+        start[:, 1:4], start[:, 4] = 0.5, 0.05
+        e0, e1 = fit.tf_error(start, truth, data), fit.tf_error(fitted, truth, data)
+        fit.tf_plot({"true": truth, "start": start, "fitted": fitted}, os.path.join(self.out, "fit_tf.png"))
+        fit.loss_plot(out, os.path.join(self.out, "fit_loss.png"), title="image MSE")
+        image_strip([targets[0], out.initial_images[0], out.final_images[0]], ["target", "flat start", "fitted"],
+                    os.path.join(self.out, "fit_images.png"))
+        drop = out.loss[0] / max(out.loss[-1], 1e-30)
+        self.section("fit", "Beyond the report: a TF recovered from images (DiffDVR's experiment, small)",
+                     f"The demo scene's TF ({len(truth)} control points) rendered from {views} views at {res}²; "
+                     "from a flat start (grey, opacity 0.05) its colours and opacities are fitted with Adam "
+                     "through mi.render(scene, params) and dr.backward (raycast's adjoint replay). The full "
+                     "experiment on the MNI152 scan is benchmarks/tf_reconstruction.py (BENCHMARKS.md).",
+                     [("fit_images.png", "view 1: target, start, fitted"), ("fit_tf.png", "the TFs"),
+                      ("fit_loss.png", "loss, PSNR and FLIP against the iteration")],
+                     {"iterations": iterations, "loss": out.loss, "psnr_db": out.psnr_db, "flip": out.flip,
+                      "seconds_per_iteration": out.seconds_per_iteration(), "tf_error_start": e0,
+                      "tf_error_fitted": e1, "loss_drop": drop})
+        self.claim("(beyond the report; DiffDVR) a TF can be recovered from images by gradient descent",
+                   f"image MSE down {drop:.0f}x in {iterations} iterations; opacity error where the data are "
+                   f"{e0['alpha_hist']:.3f} -> {e1['alpha_hist']:.3f}",
+                   "yes" if drop > 10 and e1["alpha_hist"] < e0["alpha_hist"] / 2 else "no")
+
     # -- output --------------------------------------------------------------
     def write(self):
         # The time the results took to compute (kept sections count their own time), and this run's.
@@ -314,11 +354,12 @@ def render_html(results: dict) -> str:
     return "\n".join(parts)
 
 
-SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration", "volpath")
+SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration", "volpath",
+            "fit")
 #: The bundled scenes each section renders (their content and their files' content enter its key).
 SECTION_SCENES = {"sampling": ("iso.xml",), "thin_window": ("layers.xml",), "view": ("layers.xml",),
                   "precision": ("fog.xml",), "selfocc": ("selfocc.xml",), "real_volume": ("mni.xml",),
-                  "preintegration": ("iso.xml",), "volpath": ("absorb.xml",)}
+                  "preintegration": ("iso.xml",), "volpath": ("absorb.xml",), "fit": ("demo.xml",)}
 
 
 def section_key(name: str, quick: bool) -> dict:
