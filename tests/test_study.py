@@ -19,7 +19,7 @@ def test_quick_study(tmp_path, capsys):
     assert cli.main(["study", "-o", str(out), "--quick"]) == 0
     seconds = time.perf_counter() - t0
     printed = capsys.readouterr().out
-    assert "[8/8]" in printed  # progress, one line per experiment
+    assert f"[{len(SECTIONS)}/{len(SECTIONS)}]" in printed  # progress, one line per experiment
     assert seconds < 180
     res = json.load(open(out / "results.json", encoding="utf-8"))
     page = open(out / "index.html", encoding="utf-8").read()
