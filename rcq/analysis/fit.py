@@ -295,7 +295,7 @@ def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, 
     if iterations < 1:
         raise OptionError(f"fit: 'iterations' must be at least 1 (got {iterations})")
     if not (lr > 0 and math.isfinite(lr)):
-        raise OptionError(f"fit: 'learning rate' must be a positive number (got {lr})")
+        raise OptionError(f"fit: the learning rate (--lr) must be a positive number (got {lr})")
     if step not in ("iteration", "view"):
         raise OptionError(f"fit: 'step' must be 'iteration' or 'view' (got {step!r})")
     if len(targets) != len(sensors):
@@ -400,7 +400,7 @@ def write_outputs(res: FitResult, folder: str, *, tf_points: np.ndarray | None =
     if tf_points is not None:
         out["tf"] = os.path.join(folder, "tf.json")
         with open(out["tf"], "w", encoding="utf-8") as fh:
-            json.dump(LinearTF(np.clip(tf_points, None, None)).to_json(), fh, indent=1)
+            json.dump(LinearTF(tf_points).to_json(), fh, indent=1)
     for i, (a, b) in enumerate(zip(res.initial_images, res.final_images, strict=True)):
         io.write_png(os.path.join(folder, f"before_{i}.png"), a)
         io.write_png(os.path.join(folder, f"after_{i}.png"), b)
