@@ -1,105 +1,92 @@
-"""What a reverse-mode gradient costs against a forward render of the same image.
+"""Cost of a reverse-mode gradient against a forward render of the same image, in one run.
 
-For each case (a scene, the parameters differentiated), in one process:
-the forward render (``mi.render`` under ``dr.suspend_grad``), and the gradient
-(``mi.render(scene, params)`` then ``dr.backward`` of the image's mean
-squared error to a target: the primal render plus the adjoint replay),
-alternated ``--repeats`` times after a warm-up of each (kernels traced);
-medians and their ratio. Target (issue 17): gradient / forward <= 3.
+A 64^3 grid, a 256^2 image, one ray per pixel, f = 2, in physical mode and in
+post-classified TF mode (the gradient of sum(w * image) with respect to
+sigma_t.data, and in TF mode also the TF's colours and opacities). Timed
+alternately in the same process (medians of ``--repeat`` rounds):
 
-    python benchmarks/grad_cost.py [--res 256] [--repeats 5] [--json results-grad-cost.json]
+* ``forward``: ``mi.render(scene)`` (the primal image);
+* ``gradient``: ``mi.render(scene, params)`` + ``dr.backward``: the image and
+  its gradient, one optimisation step's rendering work;
+* ``backward`` = gradient - forward: ``render_backward`` alone (its own primal
+  march and the replay).
+
+    python benchmarks/grad_cost.py [--n 64] [--res 256] [--repeat 5] [--json results-grad-cost.json]
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
-import numpy as np
-from common import git_rev, machine
-
-
-def cases(res: int):
-    """(name, scene, keys) of the cases measured."""
-    import mitsuba as mi
-
-    import rcq.scenes
-    from rcq.analysis import fit
-    from rcq.io.scene import load_scene
-
-    out = []
-    mni = rcq.scenes.path("mni.xml")
-    for shading in ("none", "phong"):
-        scene = load_scene(mni, res=str(res), shading=shading)
-        out.append((f"mni post {shading}: TF colours+opacities", scene, fit.tf_keys(scene)))
-    scene = load_scene(mni, res=str(res), shading="none")
-    out.append(("mni post none: grid data", scene, [fit.find_key(mi.traverse(scene), "sigma_t.data")]))
-    scene = load_scene(rcq.scenes.path("absorb.xml"), res=str(res))
-    out.append(("absorb physical: grid data", scene, [fit.find_key(mi.traverse(scene), "sigma_t.data")]))
-    return out
-
-
-def measure(scene, keys, repeats: int) -> dict:
-    import drjit as dr
-    import mitsuba as mi
-
-    params = mi.traverse(scene)
-    target = mi.TensorXf(np.zeros(np.array(mi.render(scene)).shape, np.float32))
-
-    for k in keys:
-        dr.enable_grad(params[k])
-    params.update()
-
-    def forward():
-        with dr.suspend_grad():
-            img = mi.render(scene, seed=1)
-            dr.eval(img)
-        dr.sync_thread()
-
-    def gradient():
-        img = mi.render(scene, params, seed=1)
-        loss = dr.mean(dr.square(img - target), axis=None)
-        dr.backward(loss)
-        dr.eval([dr.grad(params[k]) for k in keys])
-        dr.sync_thread()
-        for k in keys:
-            dr.set_grad(params[k], 0)
-
-    forward()
-    gradient()  # warm-up: trace and compile both
-    fw, gr = [], []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        forward()
-        fw.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        gradient()
-        gr.append(time.perf_counter() - t0)
-    f, g = statistics.median(fw), statistics.median(gr)
-    return {"forward_s": f, "gradient_s": g, "ratio": g / f, "forward_all": fw, "gradient_all": gr}
+from common import BENCH_TF, git_rev, machine, save_json, sphere_density, volume_scene
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, default=64)
     ap.add_argument("--res", type=int, default=256)
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--json", default="results-grad-cost.json")
+    ap.add_argument("--f", type=float, default=2.0)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
 
     import rcq
 
     rcq.set_variant("llvm_ad_rgb")
-    rows = []
-    for name, scene, keys in cases(args.res):
-        r = measure(scene, keys, args.repeats)
-        r["case"] = name
-        rows.append(r)
-        print(f"{name:40s} forward {r['forward_s']:.3f} s, gradient {r['gradient_s']:.3f} s: {r['ratio']:.2f}x")
-    with open(args.json, "w", encoding="utf-8") as fh:
-        json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "args": vars(args),
-                   "rows": rows}, fh, indent=1)
+    data = sphere_density(args.n)
+    configs = {
+        "physical": ({"type": "raycast", "samples_per_voxel": args.f}, ("sigma_t.data",), 0.05),
+        "post-tf": ({"type": "raycast", "samples_per_voxel": args.f, "tf": "linear", "tf_points": BENCH_TF},
+                    ("sigma_t.data", "tf_points_color", "tf_points_alpha"), 1.0),
+    }
+    results = {"machine": machine(), "rev": git_rev(), "date": time.strftime("%Y-%m-%d"), "n": args.n,
+               "res": args.res, "f": args.f, "configs": {}}
+    w = mi.TensorXf(np.random.default_rng(0).uniform(0, 1, (args.res, args.res, 3)).astype(np.float32))
+    for name, (integ, keys, k) in configs.items():
+        scene = mi.load_dict(volume_scene(data * k, res=args.res, integrator=integ))
+        params = mi.traverse(scene)
+        keys = [key for key in params.keys() if key.rsplit(".", 1)[-1] in keys or key.endswith(keys[0])]
+
+        def forward(scene=scene):
+            img = mi.render(scene, spp=1)
+            dr.eval(img)
+            dr.sync_thread()
+
+        def gradient(scene=scene, params=params, keys=keys):
+            for key in keys:
+                dr.enable_grad(params[key])
+            params.update()
+            img = mi.render(scene, params=params, spp=1)
+            dr.backward(dr.sum(img * w))
+            grads = [dr.grad(params[key]) for key in keys]
+            dr.eval(grads)
+            dr.sync_thread()
+            assert all(float(dr.max(dr.abs(dr.ravel(g)))[0]) > 0 for g in grads), "no gradient reached"
+            for key in keys:
+                dr.disable_grad(params[key])
+            params.update()
+
+        forward(), gradient()  # compile both
+        tf, tg = [], []
+        for _ in range(args.repeat):
+            for fn, out in ((forward, tf), (gradient, tg)):
+                t0 = time.perf_counter()
+                fn()
+                out.append(time.perf_counter() - t0)
+        row = {"keys": keys, "forward_s": statistics.median(tf), "gradient_s": statistics.median(tg),
+               "forward_all": tf, "gradient_all": tg}
+        row["gradient_over_forward"] = row["gradient_s"] / row["forward_s"]
+        row["backward_over_forward"] = (row["gradient_s"] - row["forward_s"]) / row["forward_s"]
+        results["configs"][name] = row
+        print(f"{name}: forward {row['forward_s'] * 1e3:.0f} ms, image + gradient {row['gradient_s'] * 1e3:.0f} ms "
+              f"({row['gradient_over_forward']:.2f}x), backward alone {row['backward_over_forward']:.2f}x", flush=True)
+    save_json(args.json, results)
     return 0
 
 

@@ -158,6 +158,6 @@ def test_experiments_run_at_a_tiny_size(tmp_path):
            "--eval-every", "2", "--json", str(j), "--figure", str(tmp_path / "t.png"))
     r = json.loads(j.read_text(encoding="utf-8"))
     assert len(r["loss"]) == 3 and len(r["flip"]) == 2 and len(r["tf_error"]) == 2
-    _bench("grad_cost.py", "--res", "12", "--repeats", "1", "--json", str(j))
+    _bench("grad_cost_scan.py", "--res", "12", "--repeats", "1", "--json", str(j))
     assert all(row["ratio"] > 0 for row in json.loads(j.read_text(encoding="utf-8"))["rows"])
     assert read_exr  # (imported for the fixture's files)
