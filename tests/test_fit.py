@@ -82,6 +82,8 @@ def test_fitting_only_colour_leaves_the_opacities_as_the_scene_has_them(target):
     (["demo", "{tgt}", "--lr", "-1"], "the learning rate (--lr) must be a positive number"),
     (["demo", "{tgt}", "--poses", "nowhere.json"], "--poses file 'nowhere.json' does not exist"),
     (["demo", "{tgt}", "--start", "1,2,3"], "--start expects 2 numbers"),
+    # raycast's own refusal, from inside mi.render's differentiable operation, still one line
+    (["demo", "{tgt}", "-D", "order=preintegrated"], "through the pre-integration table are not supported"),
 ])
 def test_bad_input_is_one_clear_line(target, tmp_path, capsys, args, message):
     folder, tgt = target
