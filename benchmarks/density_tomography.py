@@ -14,9 +14,11 @@ collisions, which is where its absorption gradient comes from; measured,
 and nonzero once the grid is not uniform). Adam with the same learning rate, one step per view, values
 clamped to [1e-6, 1], the grid resampled to 64^3 at half the iterations.
 Reported: seconds per iteration (median, the first two of each resolution
-left out), the final image error against the targets (MSE, PSNR, rendered
-afresh at the evaluation spp) and the volume's error (RMSE against the true
-grid, the fitted grid resampled to 64^3).
+left out; and, after both fits, one more 64^3 iteration of each alternated
+``--rounds`` times, the ratio to read on a shared machine), the final image
+error against the targets (MSE, PSNR, rendered afresh at the evaluation
+spp) and the volume's error (RMSE against the true grid, the fitted grid
+resampled to 64^3).
 
     python benchmarks/density_tomography.py [--iterations 40] [--prb-spp 8] [--json results-density-tomography.json]
 
@@ -101,7 +103,20 @@ def run(name: str, truth: np.ndarray, targets, sensors, *, iterations: int, lr: 
             "final_psnr_db": float(np.mean([fit.psnr(a, b) for a, b in zip(finals, targets, strict=True)])),
             "volume_rmse": float(np.sqrt(np.mean((grid - truth) ** 2))),
             "volume_rmse_start": float(np.sqrt(np.mean((0.003 - truth) ** 2))),
-            "_final_images": finals, "_grid": grid}
+            "_final_images": finals, "_grid": grid, "_scene": scene, "_key": key, "_spp": spp}
+
+
+def alternate(rows, targets, sensors, lr: float, rounds: int) -> dict:
+    """Seconds of one more 64^3 iteration of each fitted scene, alternated ``rounds`` times (medians)."""
+    from rcq.analysis import fit
+
+    times = {r["integrator"]: [] for r in rows}
+    for _ in range(rounds):
+        for r in rows:
+            res = fit.fit_parameters(r["_scene"], targets, [r["_key"]], sensors=sensors, iterations=1, lr=lr,
+                                     spp=r["_spp"], bounds={r["_key"]: (1e-6, 1.0)}, step="view")
+            times[r["integrator"]].append(res.seconds[0])
+    return {k: float(np.median(v)) for k, v in times.items()} | {"all": times}
 
 
 def figure(rows, truth, targets, path: str) -> None:
@@ -139,6 +154,8 @@ def main(argv=None) -> int:
     ap.add_argument("--prb-spp", type=int, default=8, help="prbvolpath's samples per pixel (tutorial: 8)")
     ap.add_argument("--raycast-spp", type=int, default=1)
     ap.add_argument("--target-spp", type=int, default=1024)
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="then one more iteration of each, alternated this many times (0: none)")
     ap.add_argument("--integrators", default="raycast,prbvolpath")
     ap.add_argument("--json", default="results-density-tomography.json")
     ap.add_argument("--figure", default="density_tomography.png")
@@ -168,14 +185,18 @@ def main(argv=None) -> int:
               f"image MSE {row['final_image_mse']:.3g} (PSNR {row['final_psnr_db']:.1f} dB), "
               f"volume RMSE {row['volume_rmse']:.4f} (start {row['volume_rmse_start']:.4f})")
     by = {r["integrator"]: r for r in rows}
+    alt = alternate(rows, targets, sensors, args.lr, args.rounds) if args.rounds else {}
     if "raycast" in by and "prbvolpath" in by:
         print(f"prbvolpath / raycast seconds per iteration: "
               f"{by['prbvolpath']['seconds_per_iteration'] / by['raycast']['seconds_per_iteration']:.1f}x")
+        if alt:
+            print(f"alternated, {args.rounds} rounds at 64^3: raycast {alt['raycast']:.3f} s, prbvolpath "
+                  f"{alt['prbvolpath']:.3f} s per iteration: {alt['prbvolpath'] / alt['raycast']:.1f}x")
     if args.figure:
         figure(rows, truth, targets, args.figure)
     with open(args.json, "w", encoding="utf-8") as fh:
         json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(),
-                   "args": vars(args), "rows": [{k: v for k, v in r.items() if not k.startswith("_")}
+                   "args": vars(args), "alternated": alt, "rows": [{k: v for k, v in r.items() if not k.startswith("_")}
                                                 for r in rows]}, fh, indent=1)
     return 0
 
