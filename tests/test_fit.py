@@ -30,6 +30,26 @@ def _demo_truth():
     return np.array(load_scene(scene_path("demo.xml"), res=24).integrator().options.tf.points)
 
 
+def _errors(points):
+    """TF errors of ``points`` and of the flat start against the demo's TF, where the data are."""
+    truth = _demo_truth()
+    params = mi.traverse(load_scene(scene_path("demo.xml"), res=8))
+    data = np.array(params[fit.find_key(params, "sigma_t.data")])
+    start = truth.copy()
+    start[:, 1:4], start[:, 4] = 0.5, 0.05
+    return fit.tf_error(start, truth, data), fit.tf_error(points, truth, data)
+
+
+def _recovered(loss, points) -> bool:
+    """The test's criteria. From the flat start (grey 0.5, opacity 0.05), 60 Adam steps bring the image MSE
+    down by more than 100x (measured on 2026-12-14: 390x; with the adjoint's colour-to-come dropped, 29x),
+    and where the data are (the histogram weights) the fitted TF is 3x closer to the truth than the start
+    (measured: opacity error 0.011; with the broken adjoint 0.106)."""
+    e0, e1 = _errors(points)
+    return (loss[0] / loss[-1] > 100 and e1["alpha_hist"] < e0["alpha_hist"] / 3
+            and e1["color_hist"] < e0["color_hist"] / 3)
+
+
 @pytest.fixture(scope="module")
 def target(tmp_path_factory):
     folder = tmp_path_factory.mktemp("fit")
@@ -45,21 +65,26 @@ def test_fit_recovers_the_tf_it_rendered(target, capsys):
                    "--spp", "4", "-q"])
     assert rc == 0, capsys.readouterr().err
     log = json.loads((out / "fit.json").read_text(encoding="utf-8"))
-    # The flat start (grey 0.5, opacity 0.05) is far from the demo's TF; 60 Adam steps bring the image
-    # MSE down by more than 20x (measured: about 150x on 2026-12-14).
-    assert log["loss"][0] / log["loss"][-1] > 20
     fitted = transfer.load(str(out / "tf.json"))  # the file reads back as a TF rcq renders
-    truth = _demo_truth()
-    np.testing.assert_array_equal(fitted.points[:, 0], truth[:, 0])  # the control points' values stay
-    params = mi.traverse(load_scene(scene_path("demo.xml"), res=8))
-    data = np.array(params[fit.find_key(params, "sigma_t.data")])
-    start = truth.copy()
-    start[:, 1:4], start[:, 4] = 0.5, 0.05
-    e0, e1 = fit.tf_error(start, truth, data), fit.tf_error(fitted.points, truth, data)
-    # Where the data are (the histogram weights), the fitted TF is 3x closer to the truth than the start.
-    assert e1["alpha_hist"] < e0["alpha_hist"] / 3 and e1["color_hist"] < e0["color_hist"] / 3, (e0, e1)
+    np.testing.assert_array_equal(fitted.points[:, 0], _demo_truth()[:, 0])  # the control points' values stay
+    assert _recovered(log["loss"], fitted.points), _errors(fitted.points)
     for name in ("loss.png", "tf.png", "before_0.png", "after_0.png", "target_0.png"):
         assert (out / name).stat().st_size > 0
+
+
+def test_a_wrong_gradient_fails_the_criteria(target):
+    """The same fit with raycast's adjoint missing the colour still to come (the grad tests' switch):
+    the criteria above see it."""
+    from rcq.plugins.raycast import RaycastIntegrator
+
+    scene = load_scene(scene_path("demo.xml"), res=24)
+    targets = [read_exr(str(target[1]))]
+    RaycastIntegrator._drop_rest = True
+    try:
+        res, points = fit.fit_tf(scene, targets, iterations=60, lr=0.05, spp=4)
+    finally:
+        RaycastIntegrator._drop_rest = False
+    assert not _recovered(res.loss, points)
 
 
 def test_fitting_only_colour_leaves_the_opacities_as_the_scene_has_them(target):
@@ -162,4 +187,3 @@ def test_experiments_run_at_a_tiny_size(tmp_path):
     assert len(r["loss"]) == 3 and len(r["flip"]) == 2 and len(r["tf_error"]) == 2
     _bench("grad_cost_scan.py", "--res", "12", "--repeats", "1", "--json", str(j))
     assert all(row["ratio"] > 0 for row in json.loads(j.read_text(encoding="utf-8"))["rows"])
-    assert read_exr  # (imported for the fixture's files)
