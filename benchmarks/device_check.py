@@ -9,6 +9,9 @@
 3. Speed: the issue's GPU benchmark, 1024x1024 of a 512^3 grid (the sphere
    density), post-classified, f = 2, unshaded and shaded; frames per second
    after a warm-up frame, median of 10.
+4. Fitting (issue 17): ``rcq.analysis.fit.fit_tf`` on the demo scene (2
+   views, 64^2, 40 iterations; 32^2 and 20 with ``--quick``): the image MSE
+   must fall by 20x; seconds per iteration.
 
 Writes a JSON (``--json``) and prints one line per result. On a machine
 without CUDA it says so and exits 2. ``--variant llvm_ad_rgb`` dry-runs the
@@ -90,6 +93,24 @@ def _gradient(variant: str, data, res: int, **integ):
     return grad, times["forward"], times["gradient"]
 
 
+def _fit(variant: str, res: int, iterations: int) -> dict:
+    """The demo's TF fitted from a flat start to its own images (as tests/test_fit.py, on ``variant``)."""
+    import rcq
+
+    rcq.set_variant(variant)
+    import rcq.scenes
+    from rcq.analysis import fit
+    from rcq.io.scene import load_scene
+
+    scene = load_scene(rcq.scenes.path("demo.xml"), res=str(res), f="1")
+    sensors = fit.orbit_sensors(2, res, radius=4.5, elevation=20, fov=32, up=(0, 1, 0))
+    targets = fit.render_views(scene, sensors, spp=4)
+    res_, _ = fit.fit_tf(scene, targets, sensors=sensors, iterations=iterations, lr=0.05, spp=4)
+    drop = res_.loss[0] / res_.loss[-1]
+    return {"fit_res": res, "iterations": iterations, "loss_drop": drop, "passed": drop > 20,
+            "seconds_per_iteration": res_.seconds_per_iteration()}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--variant", default="cuda_ad_rgb")
@@ -159,6 +180,12 @@ def main(argv=None) -> int:
                                "frame_s": med, "fps": 1.0 / med, "frame_s_all": times})
         print(f"{args.variant} {n}^3 at {res}^2, post, {shading}: first frame {first:.2f} s, "
               f"then {med * 1e3:.1f} ms/frame = {1.0 / med:.1f} frames/s", flush=True)
+    f = _fit(args.variant, *((32, 20) if args.quick else (64, 40)))
+    out["checks"].append(f)
+    ok = ok and f["passed"]
+    print(f"{args.variant} TF fit, demo, 2 views at {f['fit_res']}^2: MSE down {f['loss_drop']:.0f}x in "
+          f"{f['iterations']} iterations, {f['seconds_per_iteration']:.3f} s/iteration: "
+          f"{'ok' if f['passed'] else 'FAILED'}", flush=True)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(out, fh, indent=2)
