@@ -481,6 +481,9 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
     from rcq.io.scene import load_scene_with
 
     parts = check_parts(parts)
+    if "_ad_" not in (mi.variant() or ""):
+        raise OptionError(f"fit: gradients need a differentiable variant (llvm_ad_rgb, cuda_ad_rgb; got "
+                          f"{mi.variant()!r}): drop --variant or give an _ad_ one")
     if os.path.exists(output) and not os.path.isdir(output):
         raise OptionError(f"fit: -o must name a folder (got the file {output!r})")
     scene = load_scene_with(scene_path, defines or {})
