@@ -2,7 +2,12 @@
 
 1. Correctness: a small scene rendered with ``cuda_ad_rgb`` must match
    ``llvm_ad_rgb`` (the tested CPU variant) in every order, to float32
-   rounding of the different backends (5e-5 here).
+   rounding of the different backends (5e-5 here); also two volumes in one
+   scene, and nearest filtering with repeat wrap and skipping.
+   Physical single scattering with a constant environment in a sphere-shaped
+   medium (shadow rays walked with ``scene.ray_intersect`` inside the march:
+   nested recorded loops with ray tracing): Monte Carlo, so the image means
+   must agree within 2 %, with no NaN.
 2. Gradients: reverse mode (the adjoint replay) on a small scene must match
    the CPU's to 1e-4 of the largest entry (post, pre Goss); the cost of
    image + gradient against a forward render (256^3 at 512^2).
@@ -54,6 +59,64 @@ def _render(variant: str, data, res: int, spp: int = 1, **integ):
     img = frame()
     first = time.perf_counter() - t0
     return scene, frame, first, np.array(img, dtype=np.float64)
+
+
+def _feature_scenes(data):
+    """Scenes of the medium's features (issue 14), as builders run after the variant is set: two
+    volumes side by side (each half of the grid its own cube), and nearest filtering with repeat
+    wrap on a grid shrunk inside its cube (skipping on)."""
+    import mitsuba as mi
+    import numpy as np
+    from volumes import _two_volumes
+
+    options = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF}
+
+    def nearest_repeat():
+        d = volume_scene(np.minimum(data + 0.2, 1.0), res=32, integrator=dict(options))  # a border to wrap
+        d["cube"]["interior"]["sigma_t"].update(
+            filter_type="nearest", wrap_mode="repeat",
+            to_world=mi.ScalarTransform4f().rotate([0, 0, 1], 20).translate([-0.6, -0.6, -0.6]).scale(1.2))
+        return d
+
+    return {"two volumes": lambda: _two_volumes(data, 32, dict(options)), "nearest, repeat": nearest_repeat}
+
+
+def _render_built(variant: str, build):
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    d = build()
+    d["sensor"]["sampler"] = {"type": "stratified", "sample_count": 1, "jitter": False}
+    return np.array(mi.render(mi.load_dict(d), spp=1), dtype=np.float64)
+
+
+def _scatter_mean(variant: str, data) -> float:
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    T = mi.ScalarTransform4f
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 2.0, "env_samples": 2},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 16}},
+        "sun": {"type": "directional", "direction": [-0.5, -1, -0.3], "irradiance": {"type": "rgb", "value": 3.0}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.2}},
+        "ball": {"type": "sphere", "radius": 0.8, "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.8, "scale": 6.0, "phase": {"type": "hg", "g": 0.3},
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}}})
+    img = np.array(mi.render(scene, spp=16, seed=3), dtype=np.float64)
+    dr.sync_thread()
+    return float(img.mean()) if np.isfinite(img).all() else float("nan")
 
 
 def _gradient(variant: str, data, res: int, **integ):
@@ -149,6 +212,21 @@ def main(argv=None) -> int:
         print(f"{args.variant} against llvm_ad_rgb, {integ}: max |difference| {err:.2e} "
               f"{'ok' if passed else 'FAILED'}", flush=True)
 
+    for name, build in _feature_scenes(small).items():
+        err = float(abs(_render_built(args.variant, build) - _render_built("llvm_ad_rgb", build)).max())
+        passed = err < 5e-5
+        ok &= passed
+        out["checks"].append({"scene": name, "max_abs_vs_llvm": err, "passed": passed})
+        print(f"{args.variant} against llvm_ad_rgb, {name}: max |difference| {err:.2e} "
+              f"{'ok' if passed else 'FAILED'}", flush=True)
+
+    ref, got = _scatter_mean("llvm_ad_rgb", small), _scatter_mean(args.variant, small)
+    passed = bool(abs(got - ref) <= 0.02 * abs(ref))  # NaN fails
+    ok &= passed
+    out["checks"].append({"options": "physical, env scattering, sphere medium", "mean_llvm": ref,
+                          "mean_variant": got, "passed": passed})
+    print(f"{args.variant} against llvm_ad_rgb, environment scattering in a sphere: image mean {got:.5f} vs "
+          f"{ref:.5f} {'ok' if passed else 'FAILED'}", flush=True)
     # Gradients (issue 17): the replay's scatter-adds are atomics on the GPU; the same gradient as on the CPU.
     for integ in ({"order": "post"}, {"order": "pre", "interpolation": "goss"}):
         ref, _, _ = _gradient("llvm_ad_rgb", small, 32, **integ)
