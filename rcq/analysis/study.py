@@ -243,6 +243,45 @@ class Study:
                      "Thin-window torus; each segment integrated between its end values (Engel et al. 2001).",
                      [(name, "")], {"rates": rates, "rmse": curves})
 
+    def error_target(self):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        res, lsb = self.res, 1.0 / 255.0
+        rates = [0.5, 1, 2, 4, 8] if self.quick else [0.5, 1, 2, 4, 8, 16]
+        ref = _img("demo.xml", f=64, res=res, spp=1, shading="none")
+
+        def timed(**opts):
+            t = time.perf_counter()
+            img = _img("demo.xml", res=res, spp=1, shading="none", **opts)
+            return float(np.abs(img - ref)[..., :3].max()) / lsb, time.perf_counter() - t
+
+        uniform = [timed(f=f) for f in rates]
+        targets = [4.0, 1.0, 0.25]
+        adaptive = [timed(f=0.5, options={"error_target": t * lsb}) for t in targets]
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        ax.loglog([max(e, 1e-3) for e, _ in uniform], [t for _, t in uniform], "o-", label="uniform f")
+        ax.loglog([max(e, 1e-3) for e, _ in adaptive], [t for _, t in adaptive], "s-", label="error_target")
+        ax.set_xlabel("max error against f = 64 (LSB)")
+        ax.set_ylabel("seconds per frame")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+        name = "error_target.png"
+        fig.tight_layout()
+        fig.savefig(os.path.join(self.out, name), dpi=100)
+        plt.close(fig)
+        self.section("error_target", "Beyond the report: an error target instead of a rate",
+                     "Demo scene, unshaded. error_target chooses each ray's step from a bound on its "
+                     "quadrature error (rcq.march.adaptive); targets 4, 1 and 0.25 LSB against uniform f.",
+                     [(name, "time against max error (first frames: compile time included)")],
+                     {"rates": rates, "uniform": uniform, "targets_lsb": targets, "adaptive": adaptive})
+        met = all(e <= t for (e, _), t in zip(adaptive, targets, strict=True))
+        self.claim("(beyond the report) error_target keeps the image within its target",
+                   ", ".join(f"{t:g} LSB: {e:.3g}" for (e, _), t in zip(adaptive, targets, strict=True)),
+                   "yes" if met else "no")
+
     def volpath(self):
         from rcq.analysis.compare import run_compare
 
@@ -354,12 +393,13 @@ def render_html(results: dict) -> str:
     return "\n".join(parts)
 
 
-SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration", "volpath",
-            "fit")
+SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration",
+            "error_target", "volpath", "fit")
 #: The bundled scenes each section renders (their content and their files' content enter its key).
 SECTION_SCENES = {"sampling": ("iso.xml",), "thin_window": ("layers.xml",), "view": ("layers.xml",),
                   "precision": ("fog.xml",), "selfocc": ("selfocc.xml",), "real_volume": ("mni.xml",),
-                  "preintegration": ("iso.xml",), "volpath": ("absorb.xml",), "fit": ("demo.xml",)}
+                  "preintegration": ("iso.xml",), "error_target": ("demo.xml",), "volpath": ("absorb.xml",),
+                  "fit": ("demo.xml",)}
 
 
 def section_key(name: str, quick: bool) -> dict:
@@ -383,15 +423,47 @@ def section_key(name: str, quick: bool) -> dict:
     return {"rcq": code_version(), "variant": mi.variant(), "quick": quick, "section": name, "files": files}
 
 
-def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print) -> dict:
+def run_section(spec: dict) -> dict:
+    """One section as a task (on a Dask worker): run in a folder of its own, its figures returned as
+    bytes for the client to write (workers need no access to the client's folder)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="rcq-study-") as tmp:
+        study = Study(tmp, spec["quick"], progress=lambda line: None)
+        t0 = time.perf_counter()
+        getattr(study, spec["name"])()
+        seconds = time.perf_counter() - t0
+        files = {}
+        for folder, _, names in os.walk(tmp):
+            for n in names:
+                full = os.path.join(folder, n)
+                with open(full, "rb") as fh:
+                    files[os.path.relpath(full, tmp)] = fh.read()
+    return {"section": study.results["sections"][spec["name"]], "claims": study.results["claims"],
+            "seconds": seconds, "files": files}
+
+
+def _write_files(out_dir: str, files: dict) -> None:
+    for rel, data in files.items():
+        path = os.path.join(out_dir, rel)
+        with io.atomic_path(path, os.path.splitext(rel)[1]) as tmp, open(tmp, "wb") as fh:
+            fh.write(data)
+
+
+def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print,
+              workers: int | None = None, scheduler: str | None = None) -> dict:
     """Run every section; a section finished before (its checkpoint in
     ``DIR/.sections/``, whose key, :func:`section_key`, equals this run's) is
     kept, not redone, so an interrupted study resumes where it stopped; one
     whose key differs is redone, and the line says what changed. ``fresh``
-    discards them all."""
+    discards them all. ``workers`` / ``scheduler``: the sections to redo run
+    as Dask tasks (:mod:`rcq.analysis.distribute`), each written here as it
+    finishes."""
+    from rcq.analysis import distribute
     from rcq.analysis import progress as bars
     from rcq.analysis.provenance import differences
 
+    distribute.check_flags(workers, scheduler)
     study = Study(out_dir, quick, progress)
     ckpt_dir = os.path.join(out_dir, ".sections")
     if fresh and os.path.isdir(ckpt_dir):
@@ -399,35 +471,55 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
 
         shutil.rmtree(ckpt_dir)
     os.makedirs(ckpt_dir, exist_ok=True)
-    seconds = {}
-    for k, name in enumerate(SECTIONS, 1):
-        ckpt = os.path.join(ckpt_dir, f"{name}-{'quick' if quick else 'full'}.json")
-        key = section_key(name, quick)
-        saved = None
-        if os.path.isfile(ckpt):
-            try:
-                with open(ckpt, encoding="utf-8") as fh:
-                    saved = json.load(fh)
-            except (OSError, ValueError):
-                saved = None
-        if saved is not None and saved.get("key") == key:
-            study.results["sections"][name] = saved["section"]
-            study.results["claims"].extend(saved["claims"])
-            seconds[name] = float(saved.get("seconds", 0.0))
-            progress(f"[{k}/{len(SECTIONS)}] {saved['section']['title']}: done before, kept")
-            continue
-        redo = "" if saved is None else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
-        n_claims = len(study.results["claims"])
-        t0 = time.perf_counter()
-        with bars.counting(f"[{k}/{len(SECTIONS)}] {name}"):
-            getattr(study, name)()
-        seconds[name] = time.perf_counter() - t0
+    seconds, done = {}, {}
+
+    def pending():
+        """The sections to run (k, name, checkpoint, key, why), one at a time; the kept ones reported."""
+        for k, name in enumerate(SECTIONS, 1):
+            ckpt = os.path.join(ckpt_dir, f"{name}-{'quick' if quick else 'full'}.json")
+            key = section_key(name, quick)
+            saved = None
+            if os.path.isfile(ckpt):
+                try:
+                    with open(ckpt, encoding="utf-8") as fh:
+                        saved = json.load(fh)
+                except (OSError, ValueError):
+                    saved = None
+            if saved is not None and saved.get("key") == key:
+                done[name] = (saved["section"], saved["claims"], float(saved.get("seconds", 0.0)))
+                progress(f"[{k}/{len(SECTIONS)}] {saved['section']['title']}: done before, kept")
+                continue
+            redo = "" if saved is None else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
+            yield k, name, ckpt, key, redo
+
+    def store(k, name, ckpt, key, redo, section, claims, took):
         with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-            json.dump({"key": key, "seconds": seconds[name], "section": study.results["sections"][name],
-                       "claims": study.results["claims"][n_claims:]}, fh, default=float)
+            json.dump({"key": key, "seconds": took, "section": section, "claims": claims}, fh, default=float)
+        done[name] = (section, claims, took)
         # Reported once its checkpoint is on disk: a section announced done is never redone.
-        progress(f"[{k}/{len(SECTIONS)}] {study.results['sections'][name]['title']} "
-                 f"({seconds[name]:.0f} s){redo}")
+        progress(f"[{k}/{len(SECTIONS)}] {section['title']} ({took:.0f} s){redo}")
+
+    if workers is None and not scheduler:
+        for k, name, ckpt, key, redo in pending():
+            n_claims = len(study.results["claims"])
+            t0 = time.perf_counter()
+            with bars.counting(f"[{k}/{len(SECTIONS)}] {name}"):
+                getattr(study, name)()
+            store(k, name, ckpt, key, redo, study.results["sections"][name], study.results["claims"][n_claims:],
+                  time.perf_counter() - t0)
+    else:
+        todo = list(pending())
+        with distribute.executor(workers, scheduler) as ex, bars.bar(len(todo), "study", unit="section") as bar:
+            for i, out in ex.run(run_section, [{"name": t[1], "quick": quick} for t in todo]):
+                _write_files(out_dir, out["files"])
+                store(*todo[i], out["section"], out["claims"], out["seconds"])
+                bar.update(1)
+    # Sections and claims in the order of SECTIONS, whichever finished first.
+    study.results["sections"], study.results["claims"] = {}, []
+    for name in SECTIONS:
+        section, claims, seconds[name] = done[name]
+        study.results["sections"][name] = section
+        study.results["claims"].extend(claims)
     study.results["section_seconds"] = seconds
     study.write()
     return study.results
