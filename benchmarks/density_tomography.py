@@ -107,15 +107,16 @@ def run(name: str, truth: np.ndarray, targets, sensors, *, iterations: int, lr: 
 
 
 def alternate(rows, targets, sensors, lr: float, rounds: int) -> dict:
-    """Seconds of one more 64^3 iteration of each fitted scene, alternated ``rounds`` times (medians)."""
+    """Seconds of one more 64^3 iteration of each fitted scene, alternated ``rounds`` times (medians):
+    each round runs 3 iterations of a fresh fit call and takes the last (the first pays for a new optimiser)."""
     from rcq.analysis import fit
 
     times = {r["integrator"]: [] for r in rows}
     for _ in range(rounds):
         for r in rows:
-            res = fit.fit_parameters(r["_scene"], targets, [r["_key"]], sensors=sensors, iterations=1, lr=lr,
+            res = fit.fit_parameters(r["_scene"], targets, [r["_key"]], sensors=sensors, iterations=3, lr=lr,
                                      spp=r["_spp"], bounds={r["_key"]: (1e-6, 1.0)}, step="view")
-            times[r["integrator"]].append(res.seconds[0])
+            times[r["integrator"]].append(res.seconds[-1])
     return {k: float(np.median(v)) for k, v in times.items()} | {"all": times}
 
 
