@@ -177,9 +177,10 @@ def _bench(name, *args):
 def test_experiments_run_at_a_tiny_size(tmp_path):
     j = tmp_path / "r.json"
     _bench("density_tomography.py", "--iterations", "4", "--res", "12", "--grid", "16", "--target-spp", "4",
-           "--prb-spp", "1", "--json", str(j), "--figure", str(tmp_path / "d.png"))
-    rows = {r["integrator"]: r for r in json.loads(j.read_text(encoding="utf-8"))["rows"]}
-    assert set(rows) == {"raycast", "prbvolpath"}
+           "--prb-spp", "1", "--rounds", "1", "--json", str(j), "--figure", str(tmp_path / "d.png"))
+    result = json.loads(j.read_text(encoding="utf-8"))
+    rows = {r["integrator"]: r for r in result["rows"]}
+    assert set(rows) == {"raycast", "prbvolpath"} and result["alternated"]["raycast"] > 0
     assert rows["raycast"]["loss"][-1] < rows["raycast"]["loss"][0]
     _bench("tf_reconstruction.py", "--res", "12", "--views", "2", "--iterations", "3", "--entries", "8",
            "--eval-every", "2", "--json", str(j), "--figure", str(tmp_path / "t.png"))
