@@ -20,6 +20,9 @@
    main's march renders them (row-by-row ``DataLookup``, no read-ahead),
    alternating: whether the bricks and the read-ahead pay on a GPU as they
    do on the CPU (issue 19).
+4. Fitting (issue 17): ``rcq.analysis.fit.fit_tf`` on the demo scene (2
+   views, 64^2, 40 iterations; 32^2 and 20 with ``--quick``): the image MSE
+   must fall by 20x; seconds per iteration.
 
 Writes a JSON (``--json``) and prints one line per result. On a machine
 without CUDA it says so and exits 2. ``--variant llvm_ad_rgb`` dry-runs the
@@ -216,6 +219,22 @@ def _bricks_vs_rows(scene, frame, frames: int, n: int, res: int):
     ratio = statistics.median([b / r for b, r in zip(t["bricks"], t["rows"], strict=True)])
     print(f"  bricks + read-ahead / main's row-by-row DataLookup, frame time (paired median): {ratio:.3f}", flush=True)
     return {"grid": n, "image": res, "shading": "none", "lookup_ab": t, "bricks_over_rows": ratio}
+def _fit(variant: str, res: int, iterations: int) -> dict:
+    """The demo's TF fitted from a flat start to its own images (as tests/test_fit.py, on ``variant``)."""
+    import rcq
+
+    rcq.set_variant(variant)
+    import rcq.scenes
+    from rcq.analysis import fit
+    from rcq.io.scene import load_scene
+
+    scene = load_scene(rcq.scenes.path("demo.xml"), res=str(res), f="1")
+    sensors = fit.orbit_sensors(2, res, radius=4.5, elevation=20, fov=32, up=(0, 1, 0))
+    targets = fit.render_views(scene, sensors, spp=4)
+    res_, _ = fit.fit_tf(scene, targets, sensors=sensors, iterations=iterations, lr=0.05, spp=4)
+    drop = res_.loss[0] / res_.loss[-1]
+    return {"fit_res": res, "iterations": iterations, "loss_drop": drop, "passed": drop > 20,
+            "seconds_per_iteration": res_.seconds_per_iteration()}
 
 
 def main(argv=None) -> int:
@@ -329,6 +348,12 @@ def main(argv=None) -> int:
             print(f"{args.variant} {n}^3 at {res}^2, {label}, per-sample jumps {per_sample}: "
                   f"{med * 1e3:.1f} ms/frame", flush=True)
     Skipper.per_sample = False
+    f = _fit(args.variant, *((32, 20) if args.quick else (64, 40)))
+    out["checks"].append(f)
+    ok = ok and f["passed"]
+    print(f"{args.variant} TF fit, demo, 2 views at {f['fit_res']}^2: MSE down {f['loss_drop']:.0f}x in "
+          f"{f['iterations']} iterations, {f['seconds_per_iteration']:.3f} s/iteration: "
+          f"{'ok' if f['passed'] else 'FAILED'}", flush=True)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(out, fh, indent=2)
