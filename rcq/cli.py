@@ -1,4 +1,4 @@
-"""The ``rcq`` command line: ``rcq render|scene|sweep|compare|precision|bits|study|scenes ...``.
+"""The ``rcq`` command line: ``rcq render|scene|sweep|compare|precision|bits|study|scenes|fit ...``.
 
 Exit status: 0 on success, 2 on an error (bad input or usage), 1 when
 ``compare`` finds raycast and volpath disagree, 130 on an interrupt.
@@ -60,6 +60,17 @@ def _friendly(exc: BaseException) -> str:
     if isinstance(exc, OSError) and exc.filename:
         return f"{exc.strerror or exc}: {exc.filename!r}"
     return _one_line(text) or type(exc).__name__
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` was caused by a KeyboardInterrupt (somewhere in its chain)."""
+    seen, visited = exc, set()
+    while seen is not None and id(seen) not in visited:
+        if isinstance(seen, KeyboardInterrupt):
+            return True
+        visited.add(id(seen))
+        seen = seen.__cause__ or seen.__context__
+    return False
 
 
 def _scene_file(arg: str) -> str:
@@ -148,7 +159,8 @@ def _render_scan(args) -> int:
     prep = rs.prepare(args.scene, **opts)
     t0 = time.perf_counter()
     if args.orbit:
-        res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps)
+        res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps, workers=args.workers,
+                              scheduler=args.scheduler)
         rest = res["seconds"][1:]
         later = f", later frames {sum(rest) / len(rest):.3f} s each (kernel reused)" if rest else ""
         print(f"rendered {args.orbit} views of {args.scene} in {time.perf_counter() - t0:.1f} s (first frame "
@@ -168,6 +180,8 @@ def cmd_render(args) -> int:
     from rcq.io.scene import load_scene_with, render
 
     out = args.output
+    if (args.workers or args.scheduler) and not args.orbit:
+        raise OptionError("--workers and --scheduler apply to a turntable (--orbit N): one image is one task")
     if os.path.isdir(out):
         raise OptionError(f"-o names a folder ({out!r}); give a file name (.exr, .png, .jpg)")
     if is_scan(args.scene):
@@ -232,7 +246,7 @@ def cmd_sweep(args) -> int:
     params = [parse_param(p) for p in args.param or []]
     result = run_sweep(_scene_file(args.scene), params, args.output, defines=_defines(args.define), spp=args.spp,
                        reference=_defines(args.reference, "--reference") or None, progress=_say(args),
-                       fresh=args.fresh)
+                       fresh=args.fresh, workers=args.workers, scheduler=args.scheduler)
     print(f"{len(result.records)} renders -> {args.output}/results.json, results.csv, contact_sheet.png")
     return 0
 
@@ -265,7 +279,8 @@ def cmd_study(args) -> int:
     from rcq.analysis.study import run_study
 
     _start(args)
-    res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=_say(args))
+    res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=_say(args), workers=args.workers,
+                    scheduler=args.scheduler)
     bad = [c for c in res["claims"] if c["agree"] == "no"]
     print(f"{len(res['claims'])} claims, {len(bad)} not reproduced; {res['seconds']:.0f} s -> "
           f"{args.output}/index.html, results.json")
@@ -301,6 +316,30 @@ def cmd_bits(args) -> int:
     kind = "supersampling" if f > 1 else "subsampling" if f < 1 else "no resampling"
     need = pr.bits_supersampling(eps, f) if f >= 1 else pr.bits_subsampling(eps, f)
     print(f"{kind}: the report's rule (truncation) needs {need} bits")
+    return 0
+
+
+def cmd_fit(args) -> int:
+    from rcq.analysis import progress
+    from rcq.analysis.fit import run_fit
+
+    _start(args)
+    opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
+    start = args.start if args.start in ("flat", "scene") else _numbers("--start", args.start, (2,))
+    with progress.bar(args.iterations, "fit", unit="iteration") as bar:
+        def step(loss):
+            bar.set_postfix_str(f"loss {loss:.3g}")
+            bar.update()
+
+        out = run_fit(_scene_file(args.scene), args.targets, args.output, poses=args.poses,
+                      defines=_defines(args.define), raycast_options=opts,
+                      parts=[p.strip() for p in args.fit.split(",")], iterations=args.iterations, lr=args.lr,
+                      spp=args.spp, entries=args.entries, start=start, progress=step)
+    res = out["result"]
+    names = ", ".join(k.rsplit(".", 1)[-1] for k in res.keys)
+    print(f"fitted {names} in {args.iterations} iterations ({res.seconds_per_iteration():.3f} s each): "
+          f"loss {res.loss[0]:.3g} -> {res.loss[-1]:.3g}, PSNR {res.psnr_db[0]:.1f} -> {res.psnr_db[-1]:.1f} dB "
+          f"-> {out['tf']}, {out['loss']}, {args.output}/after_*.png")
     return 0
 
 
@@ -355,6 +394,16 @@ def _common(p) -> None:
                    help="no progress bar and no per-step lines (bars are shown only on a terminal)")
 
 
+def _cluster(p) -> None:
+    """``--workers`` / ``--scheduler``: the renders as Dask tasks (rcq.analysis.distribute)."""
+    g = p.add_argument_group("distributed (Dask)").add_mutually_exclusive_group()
+    g.add_argument("--workers", type=_positive, default=None, metavar="N",
+                   help="render on a local Dask cluster of N worker processes (each with cores/N render threads)")
+    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="render on a running Dask cluster, e.g. tcp://head-node:8786 (dask-jobqueue, Slurm, "
+                        "Kubernetes); its workers need rcq and the scene files at the same paths")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="rcq", description="Volume ray casting for Mitsuba 3 (rcq).")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -377,6 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scan only: render N views around the volume into the -o movie (.mp4 or .gif)")
     r.add_argument("--fps", type=int, default=24, help="frames per second of an --orbit movie (default 24)")
     _common(r)
+    _cluster(r)
     r.set_defaults(func=cmd_render)
 
     sc = sub.add_parser("scene", help="write the Mitsuba scene around a scan (XML, its data in data/ beside it)")
@@ -400,6 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--fresh", action="store_true",
                    help="replace what DIR holds (by default images whose key matches are kept, others redone)")
     _common(w)
+    _cluster(w)
     w.set_defaults(func=cmd_sweep)
 
     st = sub.add_parser("study", help="the report's experiments as one illustrated report (index.html)")
@@ -409,6 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="redo every section (by default sections finished before with the same key, "
                          "in DIR/.sections, are kept)")
     _common(st)
+    _cluster(st)
     st.set_defaults(func=cmd_study)
 
     c = sub.add_parser("compare", help="raycast against volpath: statistical agreement and speed against error")
@@ -435,6 +487,29 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--samples-per-voxel", type=float, required=True, help="f, samples per voxel (> 0)")
     b.set_defaults(func=cmd_bits)
 
+    f = sub.add_parser("fit", help="fit a scene's transfer function to target images (gradient descent, Adam)")
+    f.add_argument("scene", help="Mitsuba XML scene with raycast and a linear TF, or a bundled scene's name")
+    f.add_argument("targets", nargs="+", help="target images, one per sensor of the scene in its order (or per "
+                                              "--poses entry): .exr (linear) or .png/.jpg (sRGB), the film's size")
+    f.add_argument("-o", "--output", required=True,
+                   help="output folder: tf.json (the fitted TF), tf.png, loss.png, before/after/target_N.png, "
+                        "fit.json")
+    f.add_argument("--poses", default=None, metavar="JSON",
+                   help='camera poses instead of the scene\'s sensors: [{"origin": [x,y,z], "target": [x,y,z], '
+                        '"up": [x,y,z], "fov": 30}, ...], one per target')
+    f.add_argument("--fit", default="color,alpha", help="what to fit: color, alpha or color,alpha (default both)")
+    f.add_argument("--iterations", type=_positive, default=100, help="Adam steps (default 100)")
+    f.add_argument("--lr", type=float, default=0.02, help="Adam's learning rate (default 0.02)")
+    f.add_argument("--spp", type=_positive, default=1, help="samples per pixel while fitting (default 1)")
+    f.add_argument("--entries", type=_positive, default=None,
+                   help="resample the TF to N evenly spaced control points first (default: keep the scene's)")
+    f.add_argument("--start", default="flat",
+                   help="flat (grey 0.5, opacity 0.05), scene (the scene's TF), or 'COLOR,OPACITY' (default flat)")
+    f.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene defaults")
+    f.add_argument("--raycast", action="append", metavar="OPTION=VALUE", help="raycast options, e.g. shading=none")
+    _common(f)
+    f.set_defaults(func=cmd_fit)
+
     s = sub.add_parser("scenes", help="write the bundled scenes and their volume data (DIR/*.xml, DIR/data/*.vol)")
     s.add_argument("-o", "--output", "--out", default=None, metavar="DIR",
                    help="output folder (default: $RCQ_SCENES, else a per-user cache folder keyed by the "
@@ -456,6 +531,9 @@ def main(argv=None) -> int:
         print("rcq: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # one clear line instead of a traceback
+        if _interrupted(exc):  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
+            print("rcq: interrupted", file=sys.stderr)
+            return 130
         print(f"rcq: error: {_friendly(exc)}", file=sys.stderr)
         if os.environ.get("RCQ_DEBUG"):
             raise

@@ -27,8 +27,10 @@ import warnings
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from rcq.errors import OptionError, SceneError
+from rcq.march.adaptive import block_rates
 from rcq.march.adjoint import Replay
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
 from rcq.march.lights import scene_lights, view_direction
@@ -96,7 +98,18 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
         source = make_source(grid, lights, scatter[0], scatter[1],
                              dr.opaque(mi.Float, grid.voxel_length / f_shadow), exit=getattr(scatter, "exit", None))
     skipper = None
-    if opts.empty_space_skipping:  # the block bounds and the walk follow the wrap mode (rcq.march.skip)
+    if opts.error_target > 0.0:
+        if grid.wrap != "clamp":
+            raise SceneError(f"error_target bounds the error from per-block data ranges taken with clamped "
+                             f"borders; this gridvolume's wrap_mode is {grid.wrap!r}: use wrap_mode='clamp'")
+        if grid.filter != "trilinear":
+            raise SceneError(f"error_target bounds the error of trilinear data (its derivatives per block); this "
+                             f"gridvolume's filter_type is {grid.filter!r}: use filter_type='trilinear' or "
+                             "error_target=0")
+        # the block walk sums the error bound (rcq.march.adaptive); its flags skip only where skipping is on
+        key = opts.key("skip") + inputs + ("rates, skipping" if opts.empty_space_skipping else "rates")
+        skipper = caches["skip"].get(key, lambda: _rated_skipper(grid, opts, rgba, table))
+    elif opts.empty_space_skipping:  # the block bounds and the walk follow the wrap mode (rcq.march.skip)
         key = opts.key("skip") + inputs + (opts.key("table") if table is not None else "")
         skipper = caches["skip"].get(
             key, lambda: Skipper(empty_blocks(grid, opts, classified=rgba, table=table), grid.resolution,
@@ -108,6 +121,17 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
         with_color = classify is not None or table is not None or source is not None
     comp = composite.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination, with_color)
     return MarchPlan(grid, opts, comp, classify=classify, table=table, source=source, skipper=skipper)
+
+
+def _rated_skipper(grid: Grid, opts: RaycastOptions, rgba, table) -> Skipper:
+    """The block walk of ``error_target``: the bound's per-block rates, and the skipping flags
+    where ``empty_space_skipping`` is on (off: every block walked, none skipped)."""
+    rates = block_rates(grid, opts)
+    skips = opts.empty_space_skipping
+    empty = empty_blocks(grid, opts, classified=rgba, table=table) if skips else np.zeros(rates.shape[:3], bool)
+    rated = Skipper(empty, grid.resolution, rates=rates)
+    rated.skips = skips and rated.fraction > 0.0
+    return rated
 
 
 #: the integrator's traversed values that gradients reach, and what they replace
@@ -412,7 +436,9 @@ class VolumeRenderer:
             aopts = _AttachedOptions(opts, inputs)
             lights, view = self._lights_and_view(scene)
             plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=None)
-        plan.skipper = None
+        if plan.skipper is not None and plan.skipper.rates is None:
+            plan.skipper = None
+        # error_target: the walk that gives each ray its step stays (built here with no flags set)
         return plan
 
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None):
@@ -496,8 +522,9 @@ class VolumeRenderer:
                     and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
                 # physical absorption: the explicit adjoint, gathered per cell (Replay.by_cells), from the
                 # detached lookup (the same float32 values, padded the same way)
-                replay.by_cells(self._grid.lookup)
-                plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=self._grid.lookup))
+                rows = self._grid.row_lookup()  # the replay indexes cells row by row (not rcq.volume.packed's bricks)
+                replay.by_cells(rows)
+                plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
             if replay.cells is not None:
                 dr.eval(replay.cells)

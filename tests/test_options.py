@@ -46,6 +46,7 @@ CHANGED = {
     "opacity_correction": (False, {}),
     "opacity_aov": (True, {}),
     "volume_tf": ('{"right": {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}}', {}),
+    "error_target": (1.0 / 255.0, {}),
 }
 
 

@@ -10,8 +10,9 @@ stored numbers.
 Sections (the report's figures in brackets): sampling rate for both orders
 (4-5), the thin window on tilted layers (3, 6-7), view dependency (8-9),
 accumulation buffer and storage precision (10-13, 3.4), self-occlusion
-(14-15), a real scan (MNI152), pre-integration (beyond the report), and the
-check against Mitsuba's volpath; then the table "the report says / we
+(14-15), a real scan (MNI152), pre-integration (beyond the report), the
+check against Mitsuba's volpath, and a TF recovered from images by gradient
+descent (beyond the report: DiffDVR's experiment, small); then the table "the report says / we
 measure / agree?".
 """
 
@@ -242,6 +243,45 @@ class Study:
                      "Thin-window torus; each segment integrated between its end values (Engel et al. 2001).",
                      [(name, "")], {"rates": rates, "rmse": curves})
 
+    def error_target(self):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        res, lsb = self.res, 1.0 / 255.0
+        rates = [0.5, 1, 2, 4, 8] if self.quick else [0.5, 1, 2, 4, 8, 16]
+        ref = _img("demo.xml", f=64, res=res, spp=1, shading="none")
+
+        def timed(**opts):
+            t = time.perf_counter()
+            img = _img("demo.xml", res=res, spp=1, shading="none", **opts)
+            return float(np.abs(img - ref)[..., :3].max()) / lsb, time.perf_counter() - t
+
+        uniform = [timed(f=f) for f in rates]
+        targets = [4.0, 1.0, 0.25]
+        adaptive = [timed(f=0.5, options={"error_target": t * lsb}) for t in targets]
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        ax.loglog([max(e, 1e-3) for e, _ in uniform], [t for _, t in uniform], "o-", label="uniform f")
+        ax.loglog([max(e, 1e-3) for e, _ in adaptive], [t for _, t in adaptive], "s-", label="error_target")
+        ax.set_xlabel("max error against f = 64 (LSB)")
+        ax.set_ylabel("seconds per frame")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+        name = "error_target.png"
+        fig.tight_layout()
+        fig.savefig(os.path.join(self.out, name), dpi=100)
+        plt.close(fig)
+        self.section("error_target", "Beyond the report: an error target instead of a rate",
+                     "Demo scene, unshaded. error_target chooses each ray's step from a bound on its "
+                     "quadrature error (rcq.march.adaptive); targets 4, 1 and 0.25 LSB against uniform f.",
+                     [(name, "time against max error (first frames: compile time included)")],
+                     {"rates": rates, "uniform": uniform, "targets_lsb": targets, "adaptive": adaptive})
+        met = all(e <= t for (e, _), t in zip(adaptive, targets, strict=True))
+        self.claim("(beyond the report) error_target keeps the image within its target",
+                   ", ".join(f"{t:g} LSB: {e:.3g}" for (e, _), t in zip(adaptive, targets, strict=True)),
+                   "yes" if met else "no")
+
     def volpath(self):
         from rcq.analysis.compare import run_compare
 
@@ -257,6 +297,45 @@ class Study:
         self.claim("(beyond the report) the ray caster computes the physical emission-absorption integral",
                    f"agrees with volpath: p pixel {ag['p_pixel']:.3g}, p mean {ag['p_mean']:.3g}",
                    "yes" if ag["passed"] else "no")
+
+    def fit(self):
+        """DiffDVR's TF reconstruction, small: the demo's TF from a flat start, fitted to its own images."""
+        import mitsuba as mi
+
+        from rcq.analysis import fit
+        from rcq.analysis.plots import image_strip
+
+        res, views, iterations = (32, 2, 30) if self.quick else (96, 4, 100)
+        scene = load_scene(_scene("demo.xml"), res=str(res), f="1")
+        truth = np.array(scene.integrator().options.tf.points)
+        sensors = fit.orbit_sensors(views, res, radius=4.5, elevation=20, fov=32, up=(0, 1, 0))
+        targets = fit.render_views(scene, sensors, spp=4)
+        params = mi.traverse(scene)
+        data = np.array(params[fit.find_key(params, "sigma_t.data")])
+        out, fitted = fit.fit_tf(scene, targets, sensors=sensors, iterations=iterations, lr=0.03,
+                                 flip_every=max(1, iterations // 5))
+        start = truth.copy()
+        start[:, 1:4], start[:, 4] = 0.5, 0.05
+        e0, e1 = fit.tf_error(start, truth, data), fit.tf_error(fitted, truth, data)
+        fit.tf_plot({"true": truth, "start": start, "fitted": fitted}, os.path.join(self.out, "fit_tf.png"))
+        fit.loss_plot(out, os.path.join(self.out, "fit_loss.png"), title="image MSE")
+        image_strip([targets[0], out.initial_images[0], out.final_images[0]], ["target", "flat start", "fitted"],
+                    os.path.join(self.out, "fit_images.png"))
+        drop = out.loss[0] / max(out.loss[-1], 1e-30)
+        self.section("fit", "Beyond the report: a TF recovered from images (DiffDVR's experiment, small)",
+                     f"The demo scene's TF ({len(truth)} control points) rendered from {views} views at {res}²; "
+                     "from a flat start (grey, opacity 0.05) its colours and opacities are fitted with Adam "
+                     "through mi.render(scene, params) and dr.backward (raycast's adjoint replay). The full "
+                     "experiment on the MNI152 scan is benchmarks/tf_reconstruction.py (BENCHMARKS.md).",
+                     [("fit_images.png", "view 1: target, start, fitted"), ("fit_tf.png", "the TFs"),
+                      ("fit_loss.png", "loss, PSNR and FLIP against the iteration")],
+                     {"iterations": iterations, "loss": out.loss, "psnr_db": out.psnr_db, "flip": out.flip,
+                      "seconds_per_iteration": out.seconds_per_iteration(), "tf_error_start": e0,
+                      "tf_error_fitted": e1, "loss_drop": drop})
+        self.claim("(beyond the report; DiffDVR) a TF can be recovered from images by gradient descent",
+                   f"image MSE down {drop:.0f}x in {iterations} iterations; opacity error where the data are "
+                   f"{e0['alpha_hist']:.3f} -> {e1['alpha_hist']:.3f}",
+                   "yes" if drop > 10 and e1["alpha_hist"] < e0["alpha_hist"] / 2 else "no")
 
     # -- output --------------------------------------------------------------
     def write(self):
@@ -314,11 +393,13 @@ def render_html(results: dict) -> str:
     return "\n".join(parts)
 
 
-SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration", "volpath")
+SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration",
+            "error_target", "volpath", "fit")
 #: The bundled scenes each section renders (their content and their files' content enter its key).
 SECTION_SCENES = {"sampling": ("iso.xml",), "thin_window": ("layers.xml",), "view": ("layers.xml",),
                   "precision": ("fog.xml",), "selfocc": ("selfocc.xml",), "real_volume": ("mni.xml",),
-                  "preintegration": ("iso.xml",), "volpath": ("absorb.xml",)}
+                  "preintegration": ("iso.xml",), "error_target": ("demo.xml",), "volpath": ("absorb.xml",),
+                  "fit": ("demo.xml",)}
 
 
 def section_key(name: str, quick: bool) -> dict:
@@ -342,15 +423,47 @@ def section_key(name: str, quick: bool) -> dict:
     return {"rcq": code_version(), "variant": mi.variant(), "quick": quick, "section": name, "files": files}
 
 
-def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print) -> dict:
+def run_section(spec: dict) -> dict:
+    """One section as a task (on a Dask worker): run in a folder of its own, its figures returned as
+    bytes for the client to write (workers need no access to the client's folder)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="rcq-study-") as tmp:
+        study = Study(tmp, spec["quick"], progress=lambda line: None)
+        t0 = time.perf_counter()
+        getattr(study, spec["name"])()
+        seconds = time.perf_counter() - t0
+        files = {}
+        for folder, _, names in os.walk(tmp):
+            for n in names:
+                full = os.path.join(folder, n)
+                with open(full, "rb") as fh:
+                    files[os.path.relpath(full, tmp)] = fh.read()
+    return {"section": study.results["sections"][spec["name"]], "claims": study.results["claims"],
+            "seconds": seconds, "files": files}
+
+
+def _write_files(out_dir: str, files: dict) -> None:
+    for rel, data in files.items():
+        path = os.path.join(out_dir, rel)
+        with io.atomic_path(path, os.path.splitext(rel)[1]) as tmp, open(tmp, "wb") as fh:
+            fh.write(data)
+
+
+def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print,
+              workers: int | None = None, scheduler: str | None = None) -> dict:
     """Run every section; a section finished before (its checkpoint in
     ``DIR/.sections/``, whose key, :func:`section_key`, equals this run's) is
     kept, not redone, so an interrupted study resumes where it stopped; one
     whose key differs is redone, and the line says what changed. ``fresh``
-    discards them all."""
+    discards them all. ``workers`` / ``scheduler``: the sections to redo run
+    as Dask tasks (:mod:`rcq.analysis.distribute`), each written here as it
+    finishes."""
+    from rcq.analysis import distribute
     from rcq.analysis import progress as bars
     from rcq.analysis.provenance import differences
 
+    distribute.check_flags(workers, scheduler)
     study = Study(out_dir, quick, progress)
     ckpt_dir = os.path.join(out_dir, ".sections")
     if fresh and os.path.isdir(ckpt_dir):
@@ -358,35 +471,55 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
 
         shutil.rmtree(ckpt_dir)
     os.makedirs(ckpt_dir, exist_ok=True)
-    seconds = {}
-    for k, name in enumerate(SECTIONS, 1):
-        ckpt = os.path.join(ckpt_dir, f"{name}-{'quick' if quick else 'full'}.json")
-        key = section_key(name, quick)
-        saved = None
-        if os.path.isfile(ckpt):
-            try:
-                with open(ckpt, encoding="utf-8") as fh:
-                    saved = json.load(fh)
-            except (OSError, ValueError):
-                saved = None
-        if saved is not None and saved.get("key") == key:
-            study.results["sections"][name] = saved["section"]
-            study.results["claims"].extend(saved["claims"])
-            seconds[name] = float(saved.get("seconds", 0.0))
-            progress(f"[{k}/{len(SECTIONS)}] {saved['section']['title']}: done before, kept")
-            continue
-        redo = "" if saved is None else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
-        n_claims = len(study.results["claims"])
-        t0 = time.perf_counter()
-        with bars.counting(f"[{k}/{len(SECTIONS)}] {name}"):
-            getattr(study, name)()
-        seconds[name] = time.perf_counter() - t0
+    seconds, done = {}, {}
+
+    def pending():
+        """The sections to run (k, name, checkpoint, key, why), one at a time; the kept ones reported."""
+        for k, name in enumerate(SECTIONS, 1):
+            ckpt = os.path.join(ckpt_dir, f"{name}-{'quick' if quick else 'full'}.json")
+            key = section_key(name, quick)
+            saved = None
+            if os.path.isfile(ckpt):
+                try:
+                    with open(ckpt, encoding="utf-8") as fh:
+                        saved = json.load(fh)
+                except (OSError, ValueError):
+                    saved = None
+            if saved is not None and saved.get("key") == key:
+                done[name] = (saved["section"], saved["claims"], float(saved.get("seconds", 0.0)))
+                progress(f"[{k}/{len(SECTIONS)}] {saved['section']['title']}: done before, kept")
+                continue
+            redo = "" if saved is None else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
+            yield k, name, ckpt, key, redo
+
+    def store(k, name, ckpt, key, redo, section, claims, took):
         with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-            json.dump({"key": key, "seconds": seconds[name], "section": study.results["sections"][name],
-                       "claims": study.results["claims"][n_claims:]}, fh, default=float)
+            json.dump({"key": key, "seconds": took, "section": section, "claims": claims}, fh, default=float)
+        done[name] = (section, claims, took)
         # Reported once its checkpoint is on disk: a section announced done is never redone.
-        progress(f"[{k}/{len(SECTIONS)}] {study.results['sections'][name]['title']} "
-                 f"({seconds[name]:.0f} s){redo}")
+        progress(f"[{k}/{len(SECTIONS)}] {section['title']} ({took:.0f} s){redo}")
+
+    if workers is None and not scheduler:
+        for k, name, ckpt, key, redo in pending():
+            n_claims = len(study.results["claims"])
+            t0 = time.perf_counter()
+            with bars.counting(f"[{k}/{len(SECTIONS)}] {name}"):
+                getattr(study, name)()
+            store(k, name, ckpt, key, redo, study.results["sections"][name], study.results["claims"][n_claims:],
+                  time.perf_counter() - t0)
+    else:
+        todo = list(pending())
+        with distribute.executor(workers, scheduler) as ex, bars.bar(len(todo), "study", unit="section") as bar:
+            for i, out in ex.run(run_section, [{"name": t[1], "quick": quick} for t in todo]):
+                _write_files(out_dir, out["files"])
+                store(*todo[i], out["section"], out["claims"], out["seconds"])
+                bar.update(1)
+    # Sections and claims in the order of SECTIONS, whichever finished first.
+    study.results["sections"], study.results["claims"] = {}, []
+    for name in SECTIONS:
+        section, claims, seconds[name] = done[name]
+        study.results["sections"][name] = section
+        study.results["claims"].extend(claims)
     study.results["section_seconds"] = seconds
     study.write()
     return study.results

@@ -36,8 +36,9 @@ import drjit as dr
 import mitsuba as mi
 
 from rcq.march import segments
+from rcq.march.adaptive import F_MAX, step_length
 from rcq.march.intervals import local_ray
-from rcq.march.skip import Skipper, visit_range
+from rcq.march.skip import Skipper, occupied_interval, visit_range
 from rcq.optics.opacity import neg_log1m, segment_opacity_f64
 from rcq.options import RaycastOptions
 from rcq.volume.grid import Grid
@@ -73,6 +74,8 @@ def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool
     F64 = dr.float64_array_t(mi.Float)
     if preintegrated:
         r_whole, inv_length = F64(1.0), 1.0 / F64(dt)
+    elif corrected and opts.error_target > 0.0:  # the ray's own step: r = dt / h
+        r_whole, inv_length = F64(dt) * dr.opaque(F64, 1.0 / h), dr.opaque(F64, 1.0 / h)
     elif corrected:
         r_whole, inv_length = dr.opaque(F64, 1.0 / opts.samples_per_voxel), dr.opaque(F64, 1.0 / h)
     else:
@@ -165,6 +168,23 @@ def march_volumes(plans: list, o, d, maxt, active, pieces, background=None, jitt
     return C, T, taken
 
 
+def _step(plan: MarchPlan, a, b, t0, t1, active):
+    """``(dt, 1/dt, walked)``: the uniform step h/f, or with ``error_target`` each ray's own from
+    the bound the block walk sums (:mod:`rcq.march.adaptive`; ``walked``: the walk's times for
+    :func:`visit_range`, else None)."""
+    h, opts = plan.grid.voxel_length, plan.opts
+    if plan.skipper is None or plan.skipper.rates is None:
+        return dr.opaque(mi.Float, h / opts.samples_per_voxel), dr.opaque(mi.Float, opts.samples_per_voxel / h), None
+    *walked, sum_a, sum_b = occupied_interval(plan.skipper, a, b, t0, t1, active, rates=True)
+    dt = step_length(sum_a, sum_b, dr.opaque(mi.Float, opts.error_target), dr.opaque(mi.Float, h / F_MAX),
+                     dr.opaque(mi.Float, h / opts.samples_per_voxel), xp=dr)
+    return dt, dr.rcp(dt), walked
+
+
+#: read each segment's value one iteration ahead where the classification allows (tests switch it off)
+READ_AHEAD = True
+
+
 @dr.syntax
 def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, replay=None):
     """One interval [t0, t1] of the rays (unit-cube frame ``a + t b``, world ``o + t d``), composited onto ``acc``.
@@ -175,8 +195,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     pass."""
     grid, opts = plan.grid, plan.opts
     h = grid.voxel_length
-    dt = dr.opaque(mi.Float, h / opts.samples_per_voxel)
-    inv_dt = dr.opaque(mi.Float, opts.samples_per_voxel / h)
+    dt, inv_dt, walked = _step(plan, a, b, t0, t1, active)
     inv_h = dr.opaque(mi.Float, 1.0 / h)
     # Without opacity correction every sample weighs as a whole voxel length.
     corrected = opts.opacity_correction
@@ -203,11 +222,16 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     # Segments to visit: j_lo <= j < j_hi, less a gap that the visit order i
     # (j = i front to back, n - 1 - i back to front) jumps from gap_from to gap_to.
     j_lo, j_hi, gap_from, gap_to = mi.Float(0.0), n, None, None
-    if plan.skipper is not None:
+    if plan.skipper is not None and plan.skipper.skips:
         # pre-integrated segments carry their end value: no jumps
         j_lo, j_hi, gap_from, gap_to, active = visit_range(
             plan.skipper, a, b, t0, t1, inv_dt, offset, n, active, reverse=reverse,
-            jump_gap=table_lookup is None)
+            jump_gap=table_lookup is None, walked=walked)
+
+    # Every other empty block: a per-sample jump over the rest of the block the next segment begins in.
+    jump = None
+    if plan.skipper is not None and plan.skipper.skips and plan.skipper.per_sample and table_lookup is None:
+        jump = plan.skipper.jumper(a, b, t0, t1, inv_dt, offset, n, reverse=reverse)
 
     # Pre-integration reads the data at segment ends; the end shared with the
     # previous segment is carried: the front end front to back (from segment
@@ -220,28 +244,58 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             t_start, _ = segments.bounds(j_lo, t0, t1, dt, n, offset)
         v_carried = lookup.eval(a + b * t_start)[0]
 
+    # Read ahead (post-classified without gradients, and physical mode; not replaying, and only
+    # from a lookup that says it is meant to, rcq.volume.packed): the next segment's value is
+    # looked up while this one is composited, and carried; its cache misses then overlap with
+    # an iteration's work instead of stalling it (BENCHMARKS.md, issue 19). The same values
+    # in the same arithmetic: the images are equal bit for bit.
+    value_of = None if classify is None else getattr(classify, "from_value", None)
+    ahead = (READ_AHEAD and replay is None and table_lookup is None and getattr(lookup, "read_ahead", False)
+             and (classify is None or value_of is not None))
+
     i = (n - j_hi) if reverse else mi.Float(j_lo)
     i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
+    v_ahead = mi.Float(0.0)
+    if ahead:
+        s, e = segments.bounds(n - 1.0 - i if reverse else i, t0, t1, dt, n, offset)
+        v_ahead = lookup.eval(a + b * (0.5 * (s + e)))[0]
     loop_mode = plan.loop_mode
     while dr.hint(active, label="rcq_march", mode=loop_mode):
         j = n - 1.0 - i if reverse else i
         s, e = segments.bounds(j, t0, t1, dt, n, offset)
         length = e - s
         t_mid = 0.5 * (s + e)
+        v = v_ahead
+        i_next = i
+        if ahead:
+            # the next visit's counter, as the loop's end would step it (and then takes it from here)
+            i_next = i + 1.0
+            if gap_from is not None:
+                i_next = dr.select(i_next == gap_from, gap_to, i_next)
+            if jump is not None:
+                i_next = jump(i_next)
+            s_next, e_next = segments.bounds(n - 1.0 - i_next if reverse else i_next, t0, t1, dt, n, offset)
+            v_ahead = lookup.eval(a + b * (0.5 * (s_next + e_next)))[0]
         with dr.resume_grad(when=replay_step is not None):
             tau, color, alpha, v_carried, after = _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e,
                                                     length, t_mid, v_carried, reverse, sigma_scale, inv_h, dt,
                                                     corrected, h, replay_step is not None,
-                                                    replay is not None and replay.cells is not None)
+                                                    replay is not None and replay.cells is not None,
+                                                    (value_of, v) if ahead else None)
         if replay_step is not None:
             acc = replay_step(acc, tau, color, after)
         else:
             acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length) if comp.uses_alpha else None)
         taken += 1.0
-        i += 1.0
-        if gap_from is not None:
-            i = dr.select(i == gap_from, gap_to, i)
+        if ahead:
+            i = i_next
+        else:
+            i += 1.0
+            if gap_from is not None:
+                i = dr.select(i == gap_from, gap_to, i)
+            if jump is not None:
+                i = jump(i)
         active &= i < i_end
         if stop:
             active &= comp.alive(acc)
@@ -249,8 +303,11 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
 
 
 def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length, t_mid, v_carried, reverse,
-             sigma_scale, inv_h, dt, corrected, h, replaying, cells=False):
+             sigma_scale, inv_h, dt, corrected, h, replaying, cells=False, ahead=None):
     """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
+
+    ``ahead``: ``(value_of, v)`` when the march read the segment's value ahead: the classifier's
+    ``from_value`` (None in physical mode) and the value.
 
     Replaying, the pre-integrated front value is the carried one (the primal's
     bits) with the gradient of its own lookup added: the state stays detached;
@@ -273,7 +330,10 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         # its length: exact for a constant value.
         tau = neg_log1m(alpha) * (length / dt)
     elif classify is not None:
-        color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
+        if ahead is not None:
+            color, alpha = ahead[0](ahead[1])
+        else:
+            color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
         tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
     elif cells:  # physical mode's replay by cells (rcq.march.adjoint.Replay): the value's own derivative
         v, base, w = lookup.cell(a + b * t_mid)
@@ -282,7 +342,8 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         after = (base, w, dr.select(v > 0.0, step, 0.0))  # d tau / d v
         color = None
     else:
-        tau = dr.maximum(lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (length if corrected else h)
+        v = ahead[1] if ahead is not None else lookup.eval(a + b * t_mid)[0]
+        tau = dr.maximum(v, 0.0) * sigma_scale * (length if corrected else h)
         color = None
         if source is not None:
             x = dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o))
