@@ -155,6 +155,7 @@ def _kink_free(scene, o, d, h):
     """Whether each ray's samples are clear of the twin loss's kinks for steps up to h (see above)."""
     R = scene.integrator().renderer
     grid, opts = R.grid(scene), R.options
+    assert opts.error_target == 0.0, "the guard walks uniform steps (march_ref without error_target)"
     lights, view = R._lights_and_view(scene)
     data = grid.stored_data().astype(np.float64)
     M = np.asarray(grid.to_local, dtype=np.float64)
