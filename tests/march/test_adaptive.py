@@ -280,6 +280,13 @@ def test_gradients_replay_the_rays_own_step(rng):
     for kind in ("data", "tf_points_alpha"):
         scene, _ = _scene(np.random.default_rng(3), integrator)
         g = _reverse(scene, KEYS.get(kind, f"integrator.{kind}"), o, d, dL)
-        fd = _fd(scene, kind, o, d, dL)
-        err = np.abs(g.reshape(fd.shape) - fd).max() / np.abs(fd).max()
-        assert err < TOL, (kind, err)
+        # A central difference whose step straddles a kink of the twin's loss (a sample within
+        # h of a TF control point: seed 2017354334 at h = 1e-5 gave 2.3e-4, at 1e-6 5e-7) is a
+        # wrong reference; one ten times shorter rarely straddles the same kink, and its float64
+        # rounding stays ~eps |L| / h = 1e-8 of entries of order 0.1. A wrong adjoint disagrees
+        # with both references, so the closer one is compared.
+        errs = []
+        for h in (1e-5, 1e-6):
+            fd = _fd(scene, kind, o, d, dL, h=h)
+            errs.append(np.abs(g.reshape(fd.shape) - fd).max() / np.abs(fd).max())
+        assert min(errs) < TOL, (kind, errs)
