@@ -32,10 +32,10 @@ import numpy as np
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
 from rcq.march.adjoint import Replay
-from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
+from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box, transition_table
 from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
-from rcq.march.scatter import Scattering, ShapeExit, env_draw, make_source, ray_seed, with_environment
+from rcq.march.scatter import MediaExit, Scattering, ShapeExit, env_draw, make_source, ray_seed, with_environment
 from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
@@ -302,7 +302,8 @@ class VolumeRenderer:
     def scattering(self, scene, grid: Grid | None = None) -> Scattering | None:
         """What single scattering in ``grid`` (default: the first volume) needs (albedo, g, where shadow
         rays leave the medium, whether the environment scatters: :class:`rcq.march.scatter.Scattering`)
-        when it is to be added, else None."""
+        when it is to be added, else None. With several volumes (or one medium in several shapes) shadow
+        rays are attenuated by every volume they cross (:class:`rcq.march.scatter.MediaExit`)."""
         g = self._grid if grid is None else grid
         if not self.options.physical or not g.albedo or g.albedo is None:
             return None
@@ -314,7 +315,20 @@ class VolumeRenderer:
                 f"single scattering knows the 'isotropic' and 'hg' phase functions, not {g.phase_name}"
             )
         exit = None if self._box_path else ShapeExit(scene, g.shape, g.medium)
+        if len(self._grids) > 1 or len(g.shapes) > 1:
+            exit = self._media_exit(scene, g)
         return Scattering(float(g.albedo), float(g.phase_g), exit, environment)
+
+    def _media_exit(self, scene, g: Grid) -> MediaExit:
+        """Shadow rays from ``g``'s samples through every volume (each at its own shadow step)."""
+        grids = self._grids
+        index = [h.medium.ptr for h in grids].index(g.medium.ptr)
+        steps = []
+        for h in grids:
+            o = self.options.for_volume(h.shape_id)
+            steps.append(h.voxel_length / min(o.shadow_samples_per_voxel, o.samples_per_voxel))
+        return MediaExit(scene, tuple(transition_table(scene, [h.medium for h in grids])), tuple(grids),
+                         tuple(steps), index)
 
     def _lights_and_view(self, scene):
         """The lights and the camera direction the options use (shading, scattering)."""
@@ -347,12 +361,8 @@ class VolumeRenderer:
         if len(grids) == 1:
             return [make_plan(grids[0], self.options.for_volume(grids[0].shape_id), lights, view,
                               scatter=self.scattering(scene), caches=self.caches)]
-        scattering = [g.shape_id for g in grids if self.scattering(scene, g) is not None]
-        if scattering:
-            raise SceneError(
-                f"single scattering with several volumes: the shadow march of {', '.join(map(repr, scattering))} "
-                "would not see the other volumes (volpath's shadow rays do); give those media albedo 0, or "
-                "render one volume per scene")
+        # single scattering: each volume's samples with its own albedo and phase; shadow rays through
+        # every volume (rcq.march.scatter.media_shadow_transmittance)
         plans = [make_plan(g, self.options.for_volume(g.shape_id), lights, view,
                            scatter=self.scattering(scene, g), caches=c)
                  for g, c in zip(grids, self._volume_caches, strict=True)]
@@ -362,17 +372,18 @@ class VolumeRenderer:
                      for g, c in zip(grids, self._volume_caches, strict=True)]
         return plans
 
-    def _with_environment(self, plan: MarchPlan, scene, ray, sampler, active) -> MarchPlan:
+    def _with_environment(self, plan: MarchPlan, scene, ray, sampler, active, seed=None) -> MarchPlan:
         """``plan`` with the environment's single scattering added to its source (fresh directions
-        at every march sample from a seed per ray drawn here from ``sampler``; :mod:`rcq.march.scatter`),
-        or ``plan`` as it is where the scene has none (no environment, albedo 0, ``env_samples=0``,
-        no sampler)."""
-        sc = self.scattering(scene) if plan.source is not None else None
+        at every march sample from a seed per ray drawn here from ``sampler``, or ``seed``: several
+        volumes share one; :mod:`rcq.march.scatter`), or ``plan`` as it is where the scene has none (no
+        environment, albedo 0, ``env_samples=0``, no sampler)."""
+        sc = self.scattering(scene, plan.grid) if plan.source is not None else None
         if sc is None or not sc.environment or sampler is None:
             return plan
         opts, grid = self.options, plan.grid
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
-        draw = env_draw(scene.environment(), sc.g, opts.env_samples, ray_seed(sampler, active), active)
+        seed = ray_seed(sampler, active) if seed is None else seed
+        draw = env_draw(scene.environment(), sc.g, opts.env_samples, seed, active)
         source = with_environment(plan.source, grid, draw, sc.albedo,
                                   dr.opaque(mi.Float, grid.voxel_length / f_shadow), sc.exit)
         return dataclasses.replace(plan, source=source)
@@ -450,9 +461,14 @@ class VolumeRenderer:
         plans = self.plans(scene) if plan is None else [plan]
         if len(plans) == 1:
             # the environment's single scattering (a seed per ray from the sampler: the replay of
-            # backward() draws the same directions from its clone's state); several volumes refuse
-            # scattering (plans())
+            # backward() draws the same directions from its clone's state)
             plans = [self._with_environment(plans[0], scene, ray, sampler, active)]
+        else:  # several volumes: one seed per ray for all of them (each sample hashes its own position)
+            env = [self.scattering(scene, p.grid) if p.source is not None else None for p in plans]
+            seed = None
+            if sampler is not None and any(sc is not None and sc.environment for sc in env):
+                seed = ray_seed(sampler, active)
+            plans = [self._with_environment(p, scene, ray, sampler, active, seed) for p in plans]
         plan = plans[0]
         env = scene.environment()
         L_env = None

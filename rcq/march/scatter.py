@@ -76,13 +76,27 @@ class ShapeExit:
 
 
 @dataclass(frozen=True)
+class MediaExit:
+    """Several volumes (or one medium in several shapes): a shadow ray from a sample of
+    ``grids[index]`` is attenuated by every medium it crosses (:func:`media_shadow_transmittance`),
+    each marched at its own shadow step ``steps[v]`` (world units). ``table``:
+    :func:`rcq.march.extent.transition_table` of the scene for the grids' media."""
+
+    scene: object
+    table: tuple
+    grids: tuple
+    steps: tuple
+    index: int
+
+
+@dataclass(frozen=True)
 class Scattering:
     """What single scattering needs from the scene: albedo, HG g, where shadow rays leave
     (None: the grid's box is the shape) and whether the environment scatters."""
 
     albedo: float
     g: float
-    exit: ShapeExit | None = None
+    exit: ShapeExit | MediaExit | None = None
     environment: bool = False
 
     def __getitem__(self, i):  # (albedo, g) as before
@@ -182,16 +196,99 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M, 
     return dr.exp(-tau)
 
 
-def make_shadow(grid: Grid, dt, exit: ShapeExit | None = None):
-    """T(x, w, t_max, weight=None): the shadow march for the grid's box (``exit`` None) or through the
-    medium's shape (``weight``: reverse mode, see :func:`shadow_transmittance`)."""
+@dr.syntax
+def _piece_depth(lookup, a, b, p0, p1, dt, sigma_scale, piece):
+    """Optical depth of the pieces [p0, p1] of the unit-cube rays a + t b, midpoint rule at dt."""
+    n = dr.select(piece, segments.count(p0, p1, dt), 0.0)
+    tau = mi.Float(0.0)
+    j = mi.Float(0.0)
+    while dr.hint(piece, label="rcq_shadow_piece"):
+        s, e = segments.bounds(j, p0, p1, dt, n)
+        tau += dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+        j += 1.0
+        piece &= j < n
+    return tau
+
+
+def _media_frames(exit: MediaExit, ray):
+    """Per volume: its lookup, the ray in its unit-cube frame, its box interval, scale and shadow step."""
+    frames = []
+    for g, step in zip(exit.grids, exit.steps, strict=True):
+        M = mi.Transform4f(g.to_local.astype(np.float32).tolist())
+        _, t_in, t_out = g.medium.intersect_aabb(ray)
+        frames.append((g.lookup, M @ ray.o, M @ ray.d, t_in, t_out, dr.opaque(mi.Float, g.scale),
+                       dr.opaque(mi.Float, step)))
+    return frames
+
+
+@dr.syntax
+def media_shadow_transmittance(exit: MediaExit, x, w, t_max):
+    r"""The shadow transmittance from samples x of ``exit.grids[exit.index]`` along unit w up to
+    t_max through every volume of the scene, as volpath's shadow rays see them.
+
+    The ray is walked through the scene's surfaces as in
+    :func:`rcq.march.extent.media_pieces` (a new ray spawned at every hit):
+    it starts in the sample's medium, and at every medium-transition surface
+    its medium becomes that shape's interior (entering, :math:`d\cdot n<0`)
+    or exterior (leaving) -- ``sample_emitter`` of ``src/integrators/volpath.cpp``
+    (``medium = si.target_medium(ray.d)``). Each piece in medium v is clipped
+    to v's world-axis-aligned box (``intersect_aabb``, from x) and to t_max
+    and marched on v's grid at v's shadow step with v's ``scale``; the
+    optical depths add, so for volumes whose insides do not overlap
+    :math:`T = \prod_v T_v`, each over its own inside. Nested or overlapping
+    shapes need no rule of their own: the medium is the interior of the
+    surface crossed last, as in volpath. No reverse mode (several volumes
+    refuse gradients)."""
+    width = dr.width(x)
+    ray = mi.Ray3f(mi.Point3f(x), mi.Vector3f(w))
+    frames = _media_frames(exit, ray)
+    scene, table = exit.scene, exit.table
+    tau = mi.Float(0.0)
+    t_acc = mi.Float(0.0)
+    begin = mi.Float(0.0)  # where the current medium's piece began
+    current = dr.full(mi.Int32, exit.index, width)
+    live = dr.full(mi.Bool, True, width) & (t_max > 0.0)
+    while dr.hint(live, label="rcq_media_shadow_walk"):
+        si = scene.ray_intersect(ray, live)
+        valid = si.is_valid()
+        t_hit = dr.select(valid, t_acc + si.t, dr.inf)
+        entering = dr.dot(si.n, ray.d) < 0.0
+        nxt = mi.Int32(current)
+        for ptr, inner, outer in table:
+            nxt = dr.select(valid & (si.shape == ptr), dr.select(entering, inner, outer), nxt)
+        ends = live & (current >= 0) & ((nxt != current) | (t_hit >= t_max) | ~valid)
+        t_end = dr.minimum(t_hit, t_max)
+        for v, (lookup, a, b, box_in, box_out, sigma_scale, dt) in enumerate(frames):
+            p0 = dr.maximum(begin, dr.maximum(box_in, 0.0))
+            p1 = dr.minimum(t_end, box_out)
+            tau += _piece_depth(lookup, a, b, p0, p1, dt, sigma_scale, ends & (current == v) & (p1 > p0))
+        begin = dr.select(nxt != current, t_hit, begin)
+        current = nxt
+        live &= valid & (t_hit < t_max)
+        t_acc = dr.select(live, t_hit, t_acc)
+        ray = dr.select(live, si.spawn_ray(ray.d), ray)
+    return dr.exp(-tau)
+
+
+def make_shadow(grid: Grid, dt, exit: ShapeExit | MediaExit | None = None):
+    """T(x, w, t_max, weight=None): the shadow march for the grid's box (``exit`` None), through the
+    medium's shape (:class:`ShapeExit`; ``weight``: reverse mode, see :func:`shadow_transmittance`) or
+    through every volume of the scene (:class:`MediaExit`: ``dt`` is then ``exit.steps[exit.index]``;
+    forward only)."""
+    if isinstance(exit, MediaExit):
+        def media_shadow(x, w, t_max, weight=None):
+            if weight is not None:
+                raise NotImplementedError("reverse mode through several volumes' shadow rays (gradients of "
+                                          "several volumes are refused by the renderer)")
+            return media_shadow_transmittance(exit, x, w, t_max)
+        return media_shadow
     M = mi.Transform4f(grid.to_local.astype(np.float32).tolist())
     if exit is None:
         return lambda x, w, t_max, weight=None: shadow_transmittance(grid, x, w, t_max, dt, M, weight)
     return lambda x, w, t_max, weight=None: shape_shadow_transmittance(grid, exit, x, w, t_max, dt, M, weight)
 
 
-def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit | None = None):
+def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit | MediaExit | None = None):
     """J(x, wi): the single-scattering source of the delta ``lights`` at world points x seen from direction
     wi (``mi.Color3f``); shadow rays leave through ``exit`` (None: the grid's box)."""
     alb = dr.opaque(mi.Float, albedo)
@@ -336,7 +433,8 @@ def env_draw(env, g: float, k: int, seed, active):
     return draw
 
 
-def with_environment(source, grid: Grid, draw, albedo: float, dt, exit: ShapeExit | None = None):
+def with_environment(source, grid: Grid, draw, albedo: float, dt,
+                     exit: ShapeExit | MediaExit | None = None):
     """J(x, wi) of ``source`` plus the environment's in-scattered light along the directions
     ``draw(x, wi)`` gives (:func:`env_draw`; a list of (w, weight)), each with a shadow march from x."""
     alb = dr.opaque(mi.Float, albedo)

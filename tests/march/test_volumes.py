@@ -183,17 +183,6 @@ def test_nested_media_follow_volpaths_rule(inner_exterior):
     assert not agreement(wrong, vp, alpha=0.001, floor=FLOOR)[0].passed
 
 
-def test_single_scattering_with_several_volumes_is_refused():
-    from rcq.errors import SceneError
-
-    volumes = {k: _volume(**v) for k, v in TWO.items()}
-    volumes["right"]["interior"]["albedo"] = 0.6
-    volumes["sun"] = {"type": "directional", "direction": [0, 0, -1], "irradiance": {"type": "rgb", "value": 1.0}}
-    scene = _scene({"type": "raycast"}, volumes)
-    with pytest.raises(SceneError, match="single scattering with several volumes.*'right'"):
-        scene.integrator().renderer.plans(scene)
-
-
 def test_volume_tf_applies_to_a_single_volume_too():
     # one volume, its TF given by volume_tf instead of the integrator's: the image of that TF given directly
     window = {"tf": "window", "tf_lo": 0.5, "tf_hi": 0.9, "tf_color": "1 0.5 0.2", "tf_alpha": 0.5}
