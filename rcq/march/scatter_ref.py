@@ -4,7 +4,9 @@ Written plainly and apart from the kernel: the shadow ray's pieces inside the
 medium are found in float64 (the grid's unit box; or a sphere, solved by the
 quadratic, within the medium's world-axis-aligned box), marched with the same
 segment layout (:mod:`rcq.march.segments`, in float64) and the float64
-lookup (:func:`rcq.volume.grid.trilinear_ref`). The environment's
+lookup (:func:`rcq.volume.grid.trilinear_ref`); several separate convex
+volumes (:func:`media_shadow_transmittance_ref`): each volume's chord of the
+shadow ray, solved in closed form, on its own grid. The environment's
 directions and weights are passed in (those :func:`rcq.march.scatter.
 env_directions` drew), so the twin checks everything after the draw:
 
@@ -84,6 +86,40 @@ def shadow_transmittance_ref(grid: Grid, x, w, t_max, dt, sphere=None):
         t0 = np.maximum(b_in, 0.0)
         t1 = np.minimum(np.minimum(b_out, t_exit), t_max)
     return np.exp(-_tau_piece(grid, x, w, t0, t1, dt))
+
+
+def _sphere_interval(centre, radius, x, w):
+    """[t_in, t_out] of the rays x + t w (|w| = 1) in the ball |p - centre| <= radius (t_in > t_out: missed)."""
+    q = x - np.asarray(centre, dtype=np.float64)
+    bq = np.sum(w * q, axis=1)
+    disc = bq * bq - (np.sum(q * q, axis=1) - float(radius) ** 2)
+    root = np.sqrt(np.maximum(disc, 0.0))
+    return np.where(disc >= 0, -bq - root, np.inf), np.where(disc >= 0, -bq + root, -np.inf)
+
+
+def media_shadow_transmittance_ref(volumes, x, w, t_max):
+    r"""T from points x along unit w up to t_max through several volumes whose insides do not overlap.
+
+    ``volumes``: ``[(grid, dt, shape), ...]``, shape ``("box", lo, hi)`` (a world-axis-aligned cube)
+    or ``("sphere", centre, radius)``, each convex. With convex shapes that do not overlap the
+    medium along the ray is volume v exactly on the chord of v's shape (clipped to v's world box,
+    to t >= 0 and to t_max), so :math:`T = \exp(-\sum_v \tau_v)`, each :math:`\tau_v` marched on its
+    own grid at its own dt from its chord's start (volpath's rule needs no walk here)."""
+    x = np.asarray(x, dtype=np.float64)
+    w = np.asarray(w, dtype=np.float64)
+    t_max = np.broadcast_to(np.asarray(t_max, dtype=np.float64), x.shape[:1])
+    tau = np.zeros(x.shape[0])
+    for grid, dt, shape in volumes:
+        if shape[0] == "box":
+            s_in, s_out = _slab(np.asarray(shape[1], np.float64), np.asarray(shape[2], np.float64), x, w)
+        else:
+            s_in, s_out = _sphere_interval(shape[1], shape[2], x, w)
+        lo, hi = _world_box(grid)
+        b_in, b_out = _slab(lo, hi, x, w)
+        t0 = np.maximum(np.maximum(s_in, b_in), 0.0)
+        t1 = np.minimum(np.minimum(s_out, b_out), t_max)
+        tau += _tau_piece(grid, x, w, t0, t1, dt)
+    return np.exp(-tau)
 
 
 def source_ref(grid: Grid, x, wi, albedo: float, g: float, dt, lights=(), directions=(), sphere=None):

@@ -127,3 +127,162 @@ def test_gradients_of_two_scattering_volumes_are_refused():
         exit = rs.integrator().renderer.scattering(rs, rs.integrator().renderer.grids(rs)[1]).exit
         shadow = scatter.make_shadow(None, None, exit)
         shadow(mi.Point3f(0.6, 0, 0), mi.Vector3f(-1, 0, 0), mi.Float(dr.inf), weight=mi.Float(1.0))
+
+
+def _unit(rng, n):
+    w = rng.normal(size=(n, 3))
+    return w / np.linalg.norm(w, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("name", ["left", "right"], ids=["from the left cube", "from the right sphere"])
+def test_shadow_walk_through_two_volumes_matches_twin(rng, name):
+    # media_shadow_transmittance against its float64 twin (each volume's chord in closed form) on fresh
+    # random points of one volume and directions, with hard cases: axis-parallel rays through both
+    # volumes' centres, a ray along the gap's plane x = 0 tangent to neither, finite t_max that ends
+    # inside the other volume and at 0.
+    from rcq.march.scatter_ref import media_shadow_transmittance_ref
+
+    rs = _scene({"type": "raycast", "shadow_samples_per_voxel": 4.0}, sun=True)
+    renderer = rs.integrator().renderer
+    grids = renderer.grids(rs)
+    index = [g.shape_id for g in grids].index(name)
+    exit = renderer.scattering(rs, grids[index]).exit
+    assert isinstance(exit, scatter.MediaExit) and exit.index == index
+    n = 4000
+    c = np.array(TWO[name]["centre"])
+    if name == "left":
+        x = c + rng.uniform(-0.49, 0.49, (n, 3))
+    else:
+        x = c + _unit(rng, n) * 0.49 * rng.uniform(0, 1, (n, 1)) ** (1 / 3)
+    w = _unit(rng, n)
+    t_max = np.full(n, np.inf)
+    toward = -1.0 if name == "right" else 1.0  # towards the other volume
+    x[:6] = [c, c, c + [0, 0.2, 0], c + [0, 0, -0.3], c, c]
+    w[:6] = [[toward, 0, 0], [0, 0, 1], [toward, 0, 0], [toward, 0, 0], [toward, 0, 0], [toward, 0, 0]]
+    t_max[4:6] = [1.0, 0.0]  # ends 0.4 inside the other volume; ends at once (T = 1)
+    ours = np.array(scatter.make_shadow(grids[index], None, exit)(
+        mi.Point3f(*x.T.astype(np.float32)), mi.Vector3f(*w.T.astype(np.float32)), mi.Float(t_max.astype(np.float32))))
+    shapes = {"left": ("box", [-1.1, -0.5, -0.5], [-0.1, 0.5, 0.5]), "right": ("sphere", [0.6, 0.0, 0.0], 0.5)}
+    vols = [(g, step, shapes[g.shape_id]) for g, step in zip(grids, exit.steps, strict=True)]
+    ref = media_shadow_transmittance_ref(vols, x, w, t_max)
+    # float32 positions and piece ends against float64: at each surface the walk spawns a new ray
+    # (Mitsuba's offset along the normal, ~1e-4 world units here), which moves the piece's ends and so
+    # every midpoint of its segments; an oblique ray crosses up to four surfaces with sigma * scale up
+    # to ~2.4: max errors of 1e-3 to 2e-3 were seen (mean ~5e-6), hence 4e-3 and 1e-4.
+    # Rays that graze the sphere (|b^2 - c| < 0.01, the discriminant of the twin's quadratic: a chord
+    # of half-length under 0.1, or a miss by as little) are left out of the max: there Mitsuba's walk
+    # can enter the sphere and, its spawned ray starting past the exit, miss the way out, so that the
+    # piece runs on to the sphere's box (errors up to 2e-2 seen) -- the walk volpath's shadow rays take
+    # too (the same ray_intersect and spawn_ray), on rays of measure ~0.
+    err = np.abs(ours - ref)
+    q = x - np.array(TWO["right"]["centre"])
+    bq = np.sum(w * q, axis=1)
+    grazing = np.abs(bq * bq - np.sum(q * q, axis=1) + 0.25) < 1e-2
+    assert grazing.mean() < 0.02 and not grazing[:6].any()
+    print("max", err[~grazing].max(), "mean", err.mean(), "grazing", grazing.sum(), err[grazing].max(initial=0))
+    assert err[~grazing].max() < 4e-3 and err.mean() < 1e-4, (err[~grazing].max(), err.mean())
+    assert ours[5] == 1.0
+    # the other volume matters: the twin without it is told apart (on the axis rays by far)
+    alone = media_shadow_transmittance_ref([vols[index]], x, w, t_max)
+    assert np.abs(alone - ref)[[0, 2, 3, 4]].min() > 0.05
+    assert (alone - ref).max() > 0.3
+
+
+def _nested(ext):
+    """A sphere with its own scattering medium inside a cube with another (``ext``: the sphere's exterior
+    is the cube's medium; else none, so that from the sphere's far side to the cube's face there is none)."""
+    outer = _volume((0.0, 0.0, 0.0), 0.7, seed=5, scale=1.0, albedo=0.8)
+    outer["interior"]["id"] = "outer_med"
+    inner = _volume((0.2, 0.0, 0.0), 0.35, shape="sphere", n=8, seed=6, scale=4.0, albedo=0.6, g=0.5)
+    if ext:
+        inner["exterior"] = {"type": "ref", "id": "outer_med"}
+    return {"outer_med": outer["interior"], "outer": {**outer, "interior": {"type": "ref", "id": "outer_med"}},
+            "inner": inner}
+
+
+@pytest.mark.parametrize("ext", [True, False], ids=["exterior the outer medium", "exterior none"])
+def test_nested_scattering_media_follow_volpaths_rule(ext):
+    # Overlapping insides: the medium is the interior of the surface crossed last (volpath's
+    # target_medium), for camera and shadow rays alike. Lit along +x, the inner sphere shadows the
+    # cube's far part; a shadow ray from the cube through the sphere leaves the sphere into its
+    # exterior. The shadow walk that sees only the sample's own medium is detected.
+    def scene(integrator):
+        sensor = {"type": "perspective", "fov": 50,
+                  "to_world": T().look_at(origin=[0.3, -3.0, 0.9], target=[0, 0, 0], up=[0, 0, 1]),
+                  "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}},
+                  "sampler": {"type": "independent", "sample_count": 1}}
+        return mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor, **_nested(ext),
+                             "sun": {"type": "directional", "direction": [1.0, 0.05, -0.1],
+                                     "irradiance": {"type": "rgb", "value": 3.0}}})
+
+    vp_scene = scene({"type": "volpath", "max_depth": 2})
+    vp = render_batches(vp_scene, vp_scene.integrator(), batches=BATCHES, spp=SPP, seed0=300)
+    rs = scene({"type": "raycast", "samples_per_voxel": 4.0, "termination": 0.0})
+    grids = rs.integrator().renderer.grids(rs)
+    floor = max(sample_bound(vp_scene, g) for g in grids) / (BATCHES * SPP)
+    rc = render_batches(rs, rs.integrator(), batches=4, spp=32, seed0=0)
+    verdict, _ = agreement(rc, vp, alpha=0.001, floor=floor)
+    print("nested", ext, verdict, rc.mean(), vp.mean())
+    assert verdict.passed, str(verdict)
+    original = scatter.make_shadow
+    try:
+        scatter.make_shadow = _own_volume_only(original)
+        wrong = render_batches(rs, rs.integrator(), batches=4, spp=32, seed0=0)
+    finally:
+        scatter.make_shadow = original
+    verdict, _ = agreement(wrong, vp, alpha=0.001, floor=floor)
+    print("own volume only", verdict, wrong.mean())
+    assert not verdict.passed, f"shadow rays that see only their own medium passed too: {verdict}"
+
+
+def test_one_medium_in_two_shapes_shadows_itself():
+    # One scattering medium (one grid over [-1.1, 1.1] x [-0.5, 0.5]^2) held by a cube and a sphere with a
+    # gap: a shadow ray from the sphere towards the light crosses the cube, in the same medium.
+    # Shadow rays that leave through the sample's first shape only (what the one-shape walk,
+    # ShapeExit, does: the scattering of this scene before several volumes' walk) are detected.
+    grid_to_world = T().translate([-1.1, -0.5, -0.5]).scale([2.2, 1.0, 1.0])
+    medium = {"type": "heterogeneous", "id": "med", "albedo": 0.8, "scale": 1.5,
+              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data(12, 3)[..., None]),
+                          "to_world": grid_to_world}}
+
+    def scene(integrator):
+        sensor = {"type": "perspective", "fov": 50,
+                  "to_world": T().look_at(origin=[0.3, -3.6, 0.9], target=[0, 0, 0], up=[0, 0, 1]),
+                  "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}},
+                  "sampler": {"type": "independent", "sample_count": 1}}
+        # a cube and a sphere (two cubes with the same medium Mitsuba merges into one mesh, one shape)
+        held = {"type": "ref", "id": "med"}
+        cubes = {"a": {"type": "cube", "to_world": T().translate([-0.6, 0, 0]).scale(0.5), "bsdf": {"type": "null"},
+                       "interior": held},
+                 "b": {"type": "sphere", "center": [0.6, 0, 0], "radius": 0.5, "bsdf": {"type": "null"},
+                       "interior": dict(held)}}
+        return mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor, "med": dict(medium),
+                             **cubes, "sun": {"type": "directional", "direction": [1.0, 0.05, -0.1],
+                                              "irradiance": {"type": "rgb", "value": 3.0}}})
+
+    vp_scene = scene({"type": "volpath", "max_depth": 2})
+    vp = render_batches(vp_scene, vp_scene.integrator(), batches=BATCHES, spp=SPP, seed0=400)
+    rs = scene({"type": "raycast", "samples_per_voxel": 4.0, "termination": 0.0})
+    renderer = rs.integrator().renderer
+    (grid,) = renderer.grids(rs)
+    assert len(grid.shapes) == 2 and isinstance(renderer.scattering(rs).exit, scatter.MediaExit)
+    floor = sample_bound(vp_scene, grid) / (BATCHES * SPP)
+    rc = render_batches(rs, rs.integrator(), batches=4, spp=32, seed0=0)
+    verdict, _ = agreement(rc, vp, alpha=0.001, floor=floor)
+    print("one medium, two shapes", verdict, rc.mean(), vp.mean())
+    assert verdict.passed, str(verdict)
+    original = scatter.make_shadow
+
+    def first_shape_only(g, dt, exit=None):
+        if isinstance(exit, scatter.MediaExit):
+            return original(g, mi.Float(exit.steps[exit.index]), scatter.ShapeExit(exit.scene, g.shape, g.medium))
+        return original(g, dt, exit)
+
+    try:
+        scatter.make_shadow = first_shape_only
+        wrong = render_batches(rs, rs.integrator(), batches=4, spp=32, seed0=0)
+    finally:
+        scatter.make_shadow = original
+    verdict, _ = agreement(wrong, vp, alpha=0.001, floor=floor)
+    print("first shape only", verdict, wrong.mean())
+    assert not verdict.passed, f"shadow rays through the first shape only passed too: {verdict}"
