@@ -7,7 +7,9 @@
    Physical single scattering with a constant environment in a sphere-shaped
    medium (shadow rays walked with ``scene.ray_intersect`` inside the march:
    nested recorded loops with ray tracing): Monte Carlo, so the image means
-   must agree within 2 %, with no NaN.
+   must agree within 2 %, with no NaN. The same for two scattering volumes
+   (a cube shadowing a sphere: the shadow walk through several volumes, one
+   piece loop per volume inside the walk's loop).
 2. Gradients: reverse mode (the adjoint replay) on a small scene must match
    the CPU's to 1e-4 of the largest entry (post, pre Goss); the cost of
    image + gradient against a forward render (256^3 at 512^2).
@@ -114,6 +116,39 @@ def _scatter_mean(variant: str, data) -> float:
                  "interior": {"type": "heterogeneous", "albedo": 0.8, "scale": 6.0, "phase": {"type": "hg", "g": 0.3},
                               "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
                                           "to_world": T().translate([-1, -1, -1]).scale(2)}}}})
+    img = np.array(mi.render(scene, spp=16, seed=3), dtype=np.float64)
+    dr.sync_thread()
+    return float(img.mean()) if np.isfinite(img).all() else float("nan")
+
+
+def _two_volume_scatter_mean(variant: str, data) -> float:
+    """Image mean of two scattering volumes (a cube shadowing a sphere along the sun), sun and a constant sky."""
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    T = mi.ScalarTransform4f
+
+    def medium(cx, albedo, g):
+        return {"type": "heterogeneous", "albedo": albedo, "scale": 3.0, "phase": {"type": "hg", "g": g},
+                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                            "to_world": T().translate([cx - 0.5, -0.5, -0.5])}}
+
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 2.0, "env_samples": 1},
+        "sensor": {"type": "perspective", "fov": 50,
+                   "to_world": T().look_at(origin=[0.3, -3.6, 0.9], target=[0, 0, 0], up=[0, 0, 1]),
+                   "film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 16}},
+        "sun": {"type": "directional", "direction": [1, 0.05, -0.1], "irradiance": {"type": "rgb", "value": 3.0}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.2}},
+        "left": {"type": "cube", "to_world": T().translate([-0.6, 0, 0]).scale(0.5), "bsdf": {"type": "null"},
+                 "interior": medium(-0.6, 0.7, 0.0)},
+        "right": {"type": "sphere", "center": [0.6, 0, 0], "radius": 0.5, "bsdf": {"type": "null"},
+                  "interior": medium(0.6, 0.9, 0.4)}})
     img = np.array(mi.render(scene, spp=16, seed=3), dtype=np.float64)
     dr.sync_thread()
     return float(img.mean()) if np.isfinite(img).all() else float("nan")
@@ -230,6 +265,13 @@ def main(argv=None) -> int:
     out["checks"].append({"options": "physical, env scattering, sphere medium", "mean_llvm": ref,
                           "mean_variant": got, "passed": passed})
     print(f"{args.variant} against llvm_ad_rgb, environment scattering in a sphere: image mean {got:.5f} vs "
+          f"{ref:.5f} {'ok' if passed else 'FAILED'}", flush=True)
+    ref, got = _two_volume_scatter_mean("llvm_ad_rgb", small), _two_volume_scatter_mean(args.variant, small)
+    passed = bool(abs(got - ref) <= 0.02 * abs(ref))  # NaN fails
+    ok &= passed
+    out["checks"].append({"options": "physical, two scattering volumes, sun and sky", "mean_llvm": ref,
+                          "mean_variant": got, "passed": passed})
+    print(f"{args.variant} against llvm_ad_rgb, two scattering volumes: image mean {got:.5f} vs "
           f"{ref:.5f} {'ok' if passed else 'FAILED'}", flush=True)
     # Gradients (issue 17): the replay's scatter-adds are atomics on the GPU; the same gradient as on the CPU.
     for integ in ({"order": "post"}, {"order": "pre", "interpolation": "goss"}):

@@ -16,7 +16,10 @@ each ray into pieces, each in one medium, by volpath's rule
 (:func:`rcq.march.extent.media_pieces`) and composites them in ray order
 onto one state (:func:`rcq.march.march.march_volumes`). One volume keeps
 the one-volume path (box test or :func:`~rcq.march.extent.medium_intervals`)
-and its kernel unchanged.
+and its kernel unchanged. Single scattering with several volumes: each
+volume's plan scatters with its own albedo and phase, and its shadow rays
+cross every volume (:class:`rcq.march.scatter.MediaExit`); the environment's
+directions come from one seed per ray shared by the volumes.
 """
 
 from __future__ import annotations

@@ -27,6 +27,21 @@ with ``scene.ray_intersect`` and Mitsuba's ``spawn_ray``, as volpath's
 transmittance estimate does (``src/integrators/volpath.cpp``, ``sample_emitter``: each
 surface hit continues with ``si.spawn_ray(ray.d)``).
 
+**Several volumes** (or one medium held by several shapes): a shadow ray
+from a sample of volume v is attenuated by every volume it crosses
+(:func:`media_shadow_transmittance`, :class:`MediaExit`). It starts in v's
+medium and is walked through the scene's surfaces as volpath's
+``sample_emitter`` walks it: after each medium-transition surface the medium
+is ``si.target_medium(ray.d)``, the shape's interior entering (:math:`d\cdot
+n<0`) or exterior leaving; each piece in medium u is clipped to u's box and
+marched on u's grid at u's shadow step with u's ``scale``. The optical
+depths add, :math:`T_l = \prod_u T_u`, for volumes whose insides do not
+overlap; nested or overlapping media follow the same rule (the medium is the
+interior of the surface crossed last), as volpath's shadow rays and rcq's
+camera rays (:func:`rcq.march.extent.media_pieces`) do. Each volume's
+samples scatter with its own albedo and phase function (its own plan). No
+reverse mode: gradients with several volumes are refused.
+
 **The environment's term** (``constant``, ``envmap``) is the integral over
 the sphere; it is estimated by Monte Carlo with ``env_samples`` = K
 directions at every march sample, each with its own shadow march:
