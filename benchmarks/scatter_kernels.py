@@ -10,6 +10,13 @@ through the shape) with both; and a reverse-mode gradient of ``sigma_t.data``
 on the box with the environment. The same hashes are the same compiled code.
 
     python benchmarks/scatter_kernels.py --baseline /work/main [--json results-scatter-kernels.json]
+
+``--cost``: what the several volumes' shadow walk costs, in this checkout
+alone: two scattering volumes (a cube shadowing a sphere, a directional
+light and a constant sky, 128^2, 4 spp) rendered with the walk through every
+volume and with a walk that sees only the sample's own volume (the table of
+transitions cut to it: the same loops, no other volume entered), alternated
+``--rounds`` times in one process.
 """
 
 from __future__ import annotations
@@ -86,14 +93,90 @@ def _worker() -> int:
     return 0
 
 
+def _cost(rounds: int) -> dict:
+    import dataclasses
+    import time
+
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant("llvm_ad_rgb")
+    from rcq.march import scatter
+
+    T = mi.ScalarTransform4f
+    n = 16
+    z, y, x = np.meshgrid(*(np.linspace(0, 1, n),) * 3, indexing="ij")
+    data = (0.5 + 0.4 * np.sin(5 * x + 3 * y) * np.cos(4 * z)).astype(np.float32)
+
+    def medium(cx, albedo, g):
+        return {"type": "heterogeneous", "albedo": albedo, "scale": 3.0, "phase": {"type": "hg", "g": g},
+                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                            "to_world": T().translate([cx - 0.5, -0.5, -0.5])}}
+
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 2.0, "termination": 0.0},
+        "sensor": {"type": "perspective", "fov": 50,
+                   "to_world": T().look_at(origin=[0.3, -3.6, 0.9], target=[0, 0, 0], up=[0, 0, 1]),
+                   "film": {"type": "hdrfilm", "width": 128, "height": 128},
+                   "sampler": {"type": "independent", "sample_count": 4}},
+        "sun": {"type": "directional", "direction": [1, 0.05, -0.1], "irradiance": {"type": "rgb", "value": 3.0}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.2}},
+        "left": {"type": "cube", "to_world": T().translate([-0.6, 0, 0]).scale(0.5), "bsdf": {"type": "null"},
+                 "interior": medium(-0.6, 0.7, 0.0)},
+        "right": {"type": "sphere", "center": [0.6, 0, 0], "radius": 0.5, "bsdf": {"type": "null"},
+                  "interior": medium(0.6, 0.9, 0.4)}})
+    original = scatter.make_shadow
+
+    def own_only(grid, dt, exit=None):
+        if isinstance(exit, scatter.MediaExit):
+            table = tuple((p, i if i == exit.index else -1, o if o == exit.index else -1) for p, i, o in exit.table)
+            exit = dataclasses.replace(exit, table=table)
+        return original(grid, dt, exit)
+
+    def frame(walk):
+        scatter.make_shadow = original if walk == "every volume" else own_only
+        try:
+            t0 = time.perf_counter()
+            img = mi.render(scene, seed=1)
+            dr.eval(img)
+            dr.sync_thread()
+            return time.perf_counter() - t0, float(np.array(img).mean())
+        finally:
+            scatter.make_shadow = original
+
+    modes = ("every volume", "own volume only")
+    for m in modes:
+        frame(m)  # compile
+    times = {m: [] for m in modes}
+    means = {}
+    for _ in range(rounds):
+        for m in modes:
+            t, means[m] = frame(m)
+            times[m].append(t)
+    ratios = [a / b for a, b in zip(times[modes[0]], times[modes[1]], strict=True)]
+    return {"times": times, "image_mean": means, "ratio_per_round": ratios,
+            "ratio_median": sorted(ratios)[len(ratios) // 2]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--baseline", default="/work/main", help="the checkout to compare with (e.g. /work/main)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--cost", action="store_true", help="time the several volumes' walk instead")
+    ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args(argv)
     if args.worker:
         return _worker()
+    if args.cost:
+        res = _cost(args.rounds)
+        print(json.dumps(res, indent=1))
+        if args.json:
+            save_json(args.json, {"machine": machine(), "rev": git_rev(), **res})
+        return 0
     tmp = tempfile.mkdtemp(prefix="rcq-scatter-kernels-")
     trees = {"new": _snapshot(ROOT, os.path.join(tmp, "new")), "baseline": _snapshot(args.baseline,
                                                                                    os.path.join(tmp, "baseline"))}
