@@ -4,6 +4,9 @@
    ``llvm_ad_rgb`` (the tested CPU variant) in every order, to float32
    rounding of the different backends (5e-5 here); also two volumes in one
    scene, and nearest filtering with repeat wrap and skipping.
+   The bricked lookup (``rcq.volume.packed.PackedLookup``, the default)
+   must equal ``DataLookup`` bit for bit on the device too: value and
+   gradient stencil, every storage format and wrap mode.
    Physical single scattering with a constant environment in a sphere-shaped
    medium (shadow rays walked with ``scene.ray_intersect`` inside the march:
    nested recorded loops with ray tracing): Monte Carlo, so the image means
@@ -15,7 +18,10 @@
    image + gradient against a forward render (256^3 at 512^2).
 3. Speed: the issue's GPU benchmark, 1024x1024 of a 512^3 grid (the sphere
    density), post-classified, f = 2, unshaded and shaded; frames per second
-   after a warm-up frame, median of 10.
+   after a warm-up frame, median of 10. Unshaded, the same frames as
+   main's march renders them (row-by-row ``DataLookup``, no read-ahead),
+   alternating: whether the bricks and the read-ahead pay on a GPU as they
+   do on the CPU (issue 19).
 4. Fitting (issue 17): ``rcq.analysis.fit.fit_tf`` on the demo scene (2
    views, 64^2, 40 iterations; 32^2 and 20 with ``--quick``): the image MSE
    must fall by 20x; seconds per iteration.
@@ -191,6 +197,63 @@ def _gradient(variant: str, data, res: int, **integ):
     return grad, times["forward"], times["gradient"]
 
 
+def scene_of(frame):
+    return frame.scene
+
+
+def _check_packed(variant: str, out) -> bool:
+    """PackedLookup against DataLookup on the device, bit for bit (value and gradient stencil)."""
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    from rcq.volume.lookup import DATA_FORMATS, WRAPS, DataLookup
+    from rcq.volume.packed import PackedLookup
+
+    rng = np.random.default_rng(19)
+    data = rng.uniform(-1, 3, (11, 13, 19)).astype(np.float32)
+    data[rng.uniform(size=data.shape) < 0.2] = 0.0
+    data[rng.uniform(size=data.shape) < 0.1] = rng.uniform(1e-7, 6e-5)
+    u = rng.uniform(-1.3, 2.3, (3, 20000)).astype(np.float32)
+    p = mi.Point3f(*[mi.Float(c) for c in u])
+    ok = True
+    for fmt in DATA_FORMATS:
+        for wrap in WRAPS:
+            a, b = DataLookup(data, fmt, wrap=wrap), PackedLookup(data, fmt, wrap=wrap)
+            (va, ga), (vb, gb) = a.eval_gradient(p), b.eval_gradient(p)
+            same = (np.array_equal(np.array(a.eval(p)[0]), np.array(b.eval(p)[0]))
+                    and np.array_equal(np.array(va), np.array(vb))
+                    and all(np.array_equal(np.array(x), np.array(y)) for x, y in zip(ga, gb, strict=True)))
+            ok &= same
+            out["checks"].append({"packed_lookup": fmt, "wrap": wrap, "equal_to_DataLookup": same, "passed": same})
+            print(f"{variant} PackedLookup {fmt} {wrap}: equal to DataLookup bit for bit: "
+                  f"{'ok' if same else 'FAILED'}", flush=True)
+    return ok
+
+
+def _bricks_vs_rows(scene, frame, frames: int, n: int, res: int):
+    """Frame times with the bricked lookup (reading ahead) and with main's DataLookup swapped in, alternating."""
+    from rcq.volume.lookup import DataLookup
+
+    grid = scene.integrator().renderer._grid
+    bricks = grid.lookup
+    rows = DataLookup(grid.data, grid.data_format, wrap=grid.wrap)
+    t = {"bricks": [], "rows": []}
+    for lut in (rows, bricks):
+        grid.lookup = lut
+        frame()
+    for i in range(frames):
+        for name, lut in ((("bricks", bricks), ("rows", rows)) if i % 2 else (("rows", rows), ("bricks", bricks))):
+            grid.lookup = lut  # main's march: DataLookup, which does not read ahead
+            t0 = time.perf_counter()
+            frame()
+            t[name].append(time.perf_counter() - t0)
+    grid.lookup = bricks
+    ratio = statistics.median([b / r for b, r in zip(t["bricks"], t["rows"], strict=True)])
+    print(f"  bricks + read-ahead / main's row-by-row DataLookup, frame time (paired median): {ratio:.3f}", flush=True)
+    return {"grid": n, "image": res, "shading": "none", "lookup_ab": t, "bricks_over_rows": ratio}
 def _fit(variant: str, res: int, iterations: int) -> dict:
     """The demo's TF fitted from a flat start to its own images (as tests/test_fit.py, on ``variant``)."""
     import rcq
@@ -258,6 +321,7 @@ def main(argv=None) -> int:
         out["checks"].append({"scene": name, "max_abs_vs_llvm": err, "passed": passed})
         print(f"{args.variant} against llvm_ad_rgb, {name}: max |difference| {err:.2e} "
               f"{'ok' if passed else 'FAILED'}", flush=True)
+    ok &= _check_packed(args.variant, out)
 
     ref, got = _scatter_mean("llvm_ad_rgb", small), _scatter_mean(args.variant, small)
     passed = bool(abs(got - ref) <= 0.02 * abs(ref))  # NaN fails
@@ -293,7 +357,8 @@ def main(argv=None) -> int:
     n, res = (64, 128) if args.quick else (512, 1024)
     data = sphere_density(n)
     for shading in ("none", "phong"):
-        _, frame, first, _ = _render(args.variant, data, res, shading=shading)
+        scene, frame, first, _ = _render(args.variant, data, res, shading=shading)
+        frame.scene = scene
         times = []
         for _ in range(args.frames):
             t0 = time.perf_counter()
@@ -304,6 +369,8 @@ def main(argv=None) -> int:
                                "frame_s": med, "fps": 1.0 / med, "frame_s_all": times})
         print(f"{args.variant} {n}^3 at {res}^2, post, {shading}: first frame {first:.2f} s, "
               f"then {med * 1e3:.1f} ms/frame = {1.0 / med:.1f} frames/s", flush=True)
+        if shading == "none":
+            out["timings"].append(_bricks_vs_rows(scene_of(frame), frame, args.frames, n, res))
     # issue 19: error_target's frame time beside f = 2, and the per-sample jumps over every empty block
     from rcq.march.skip import Skipper
 

@@ -181,6 +181,10 @@ def _step(plan: MarchPlan, a, b, t0, t1, active):
     return dt, dr.rcp(dt), walked
 
 
+#: read each segment's value one iteration ahead where the classification allows (tests switch it off)
+READ_AHEAD = True
+
+
 @dr.syntax
 def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, replay=None):
     """One interval [t0, t1] of the rays (unit-cube frame ``a + t b``, world ``o + t d``), composited onto ``acc``.
@@ -240,30 +244,58 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             t_start, _ = segments.bounds(j_lo, t0, t1, dt, n, offset)
         v_carried = lookup.eval(a + b * t_start)[0]
 
+    # Read ahead (post-classified without gradients, and physical mode; not replaying, and only
+    # from a lookup that says it is meant to, rcq.volume.packed): the next segment's value is
+    # looked up while this one is composited, and carried; its cache misses then overlap with
+    # an iteration's work instead of stalling it (BENCHMARKS.md, issue 19). The same values
+    # in the same arithmetic: the images are equal bit for bit.
+    value_of = None if classify is None else getattr(classify, "from_value", None)
+    ahead = (READ_AHEAD and replay is None and table_lookup is None and getattr(lookup, "read_ahead", False)
+             and (classify is None or value_of is not None))
+
     i = (n - j_hi) if reverse else mi.Float(j_lo)
     i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
+    v_ahead = mi.Float(0.0)
+    if ahead:
+        s, e = segments.bounds(n - 1.0 - i if reverse else i, t0, t1, dt, n, offset)
+        v_ahead = lookup.eval(a + b * (0.5 * (s + e)))[0]
     loop_mode = plan.loop_mode
     while dr.hint(active, label="rcq_march", mode=loop_mode):
         j = n - 1.0 - i if reverse else i
         s, e = segments.bounds(j, t0, t1, dt, n, offset)
         length = e - s
         t_mid = 0.5 * (s + e)
+        v = v_ahead
+        i_next = i
+        if ahead:
+            # the next visit's counter, as the loop's end would step it (and then takes it from here)
+            i_next = i + 1.0
+            if gap_from is not None:
+                i_next = dr.select(i_next == gap_from, gap_to, i_next)
+            if jump is not None:
+                i_next = jump(i_next)
+            s_next, e_next = segments.bounds(n - 1.0 - i_next if reverse else i_next, t0, t1, dt, n, offset)
+            v_ahead = lookup.eval(a + b * (0.5 * (s_next + e_next)))[0]
         with dr.resume_grad(when=replay_step is not None):
             tau, color, alpha, v_carried, after = _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e,
                                                     length, t_mid, v_carried, reverse, sigma_scale, inv_h, dt,
                                                     corrected, h, replay_step is not None,
-                                                    replay is not None and replay.cells is not None)
+                                                    replay is not None and replay.cells is not None,
+                                                    (value_of, v) if ahead else None)
         if replay_step is not None:
             acc = replay_step(acc, tau, color, after)
         else:
             acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length) if comp.uses_alpha else None)
         taken += 1.0
-        i += 1.0
-        if gap_from is not None:
-            i = dr.select(i == gap_from, gap_to, i)
-        if jump is not None:
-            i = jump(i)
+        if ahead:
+            i = i_next
+        else:
+            i += 1.0
+            if gap_from is not None:
+                i = dr.select(i == gap_from, gap_to, i)
+            if jump is not None:
+                i = jump(i)
         active &= i < i_end
         if stop:
             active &= comp.alive(acc)
@@ -271,8 +303,11 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
 
 
 def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length, t_mid, v_carried, reverse,
-             sigma_scale, inv_h, dt, corrected, h, replaying, cells=False):
+             sigma_scale, inv_h, dt, corrected, h, replaying, cells=False, ahead=None):
     """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
+
+    ``ahead``: ``(value_of, v)`` when the march read the segment's value ahead: the classifier's
+    ``from_value`` (None in physical mode) and the value.
 
     Replaying, the pre-integrated front value is the carried one (the primal's
     bits) with the gradient of its own lookup added: the state stays detached;
@@ -295,7 +330,10 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         # its length: exact for a constant value.
         tau = neg_log1m(alpha) * (length / dt)
     elif classify is not None:
-        color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
+        if ahead is not None:
+            color, alpha = ahead[0](ahead[1])
+        else:
+            color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
         tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
     elif cells:  # physical mode's replay by cells (rcq.march.adjoint.Replay): the value's own derivative
         v, base, w = lookup.cell(a + b * t_mid)
@@ -304,7 +342,8 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         after = (base, w, dr.select(v > 0.0, step, 0.0))  # d tau / d v
         color = None
     else:
-        tau = dr.maximum(lookup.eval(a + b * t_mid)[0], 0.0) * sigma_scale * (length if corrected else h)
+        v = ahead[1] if ahead is not None else lookup.eval(a + b * t_mid)[0]
+        tau = dr.maximum(v, 0.0) * sigma_scale * (length if corrected else h)
         color = None
         if source is not None:
             x = dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o))

@@ -52,6 +52,10 @@ class Grid:
     _stored: dict = field(default_factory=dict, repr=False)
     #: per-block (min, max) of the data, by block size (rcq.march.skip)
     block_bounds: dict = field(default_factory=dict, repr=False)
+    #: store the lookup's grid in bricks (:class:`rcq.volume.packed.PackedLookup`: the same values,
+    #: fewer cache misses); False: :class:`rcq.volume.lookup.DataLookup`, e.g. to differentiate
+    packed: bool = True
+    _rows: object = field(default=None, repr=False)  # row_lookup()'s, when lookup is packed
 
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -82,8 +86,9 @@ class Grid:
         """Store the data for the kernel's lookup (:class:`rcq.volume.lookup.DataLookup`):
         ``float32`` (exact), ``float16`` (half the memory) or ``uint8`` (a quarter)."""
         from rcq.volume.lookup import PAD, DataLookup
+        from rcq.volume.packed import PackedLookup
 
-        self.lookup = None  # free the old storage before the new one is made
+        self.lookup = self._rows = None  # free the old storage before the new one is made
 
         def adopt(padded):
             # float32: the padded host copy's interior is the data itself, so
@@ -92,12 +97,25 @@ class Grid:
             self.data = padded[PAD:-PAD, PAD:-PAD, PAD:-PAD]
 
         try:
-            self.lookup = DataLookup(self.data, data_format, adopt=adopt, wrap=self.wrap, filter=self.filter)
+            # bricks for the trilinear filter (rcq.volume.packed); nearest reads one voxel, row by row
+            kind = PackedLookup if self.packed and self.filter == "trilinear" else DataLookup
+            self.lookup = kind(self.data, data_format, adopt=adopt, wrap=self.wrap, filter=self.filter)
         except Exception:
             self.data_format = None  # nothing usable: the next render tries again (and says why)
             raise
         self.data_format = data_format
         return self.lookup
+
+    def row_lookup(self):
+        """The lookup as :class:`rcq.volume.lookup.DataLookup` stores it, row by row (what the adjoint's
+        replay by cells indexes): the grid's own when it is one, else one made for it (and kept)."""
+        from rcq.volume.lookup import DataLookup
+
+        if type(self.lookup) is DataLookup:
+            return self.lookup
+        if self._rows is None:
+            self._rows = DataLookup(self.data, self.data_format or "float32", wrap=self.wrap, filter=self.filter)
+        return self._rows
 
     def stored_data(self) -> np.ndarray:
         """The grid as the lookup stores it, which the float64 twins read: the
