@@ -51,12 +51,13 @@ TWO = {"left": dict(centre=(-0.6, 0.0, 0.0), half=0.5, seed=1, albedo=0.7),
                      g=0.4)}
 
 
-def _scene(integrator, sun=True, env=None):
+def _scene(integrator, sun=True, env=None, volumes=None):
     sensor = {"type": "perspective", "fov": 50,
               "to_world": T().look_at(origin=[0.3, -3.6, 0.9], target=[0, 0, 0], up=[0, 0, 1]),
               "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}},
               "sampler": {"type": "independent", "sample_count": 1}}
-    d = {"type": "scene", "integrator": integrator, "sensor": sensor, **{k: _volume(**v) for k, v in TWO.items()}}
+    d = {"type": "scene", "integrator": integrator, "sensor": sensor,
+         **{k: _volume(**v) for k, v in (TWO if volumes is None else volumes).items()}}
     if sun:
         d["sun"] = {"type": "directional", "direction": [1.0, 0.05, -0.1], "irradiance": {"type": "rgb", "value": 3.0}}
     if env is not None:
@@ -286,3 +287,64 @@ def test_one_medium_in_two_shapes_shadows_itself():
     verdict, _ = agreement(wrong, vp, alpha=0.001, floor=floor)
     print("first shape only", verdict, wrong.mean())
     assert not verdict.passed, f"shadow rays through the first shape only passed too: {verdict}"
+
+
+def test_two_volumes_march_with_scattering_as_their_twins(rng):
+    # The whole path, deterministic (delta light, no sky): rays from -x through two cubes on their
+    # grids' boxes, through renderer.sample. The float64 reference composites each volume's own
+    # march_ref, C = C_l + T_l C_r, with each volume's source J_v = albedo_v p_v E T, T the twin of the
+    # shadow walk through both volumes (media_shadow_transmittance_ref), each with its own albedo and g.
+    # Sources that see only their own volume are told apart.
+    from rcq.march.lights import scene_lights
+    from rcq.march.march_ref import march_ref
+    from rcq.march.scatter_ref import media_shadow_transmittance_ref
+    from rcq.optics.phase import hg_ref
+
+    cubes = {"left": dict(centre=(-0.6, 0.0, 0.0), half=0.5, seed=1, albedo=0.7),
+             "right": dict(centre=(0.6, 0.0, 0.0), half=0.5, n=12, seed=2, scale=2.0, albedo=0.9, g=0.4)}
+    scene = _scene({"type": "raycast", "samples_per_voxel": 2.0, "termination": 0.0}, volumes=cubes)
+    renderer = scene.integrator().renderer
+    grids = renderer.grids(scene)
+    n = 2000
+    o = np.c_[np.full(n, -3.0), rng.uniform(-0.4, 0.4, n), rng.uniform(-0.4, 0.4, n)]
+    target = np.c_[np.full(n, 1.0), rng.uniform(-0.4, 0.4, n), rng.uniform(-0.4, 0.4, n)]
+    o[:2], target[:2] = [[-3.0, 0, 0], [-3.0, 0.25, -0.25]], [[1.0, 0, 0], [1.0, 0.25, -0.25]]  # along x
+    d = target - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    L, _ = renderer.sample(scene, ray, mi.Bool(True))
+    C = np.array(L, dtype=np.float64).T
+    o64, d64 = np.array(ray.o, dtype=np.float64).T, np.array(ray.d, dtype=np.float64).T
+    lights = scene_lights(scene)
+    exit = renderer.scattering(scene, grids[0]).exit
+    shapes = {k: ("box", np.subtract(v["centre"], 0.5), np.add(v["centre"], 0.5)) for k, v in cubes.items()}
+    vols = [(g, step, shapes[g.shape_id]) for g, step in zip(grids, exit.steps, strict=True)]
+
+    def twin_source(k, every):
+        cfg = cubes[k]
+        mine = [v for v in vols if v[0].shape_id == k]
+
+        def J(x, wi):
+            out = np.zeros_like(x)
+            for light in lights:
+                Ld, E = light.at_ref(x)
+                T = media_shadow_transmittance_ref(vols if every else mine, x, Ld, np.inf)
+                out += (hg_ref(np.sum(wi * Ld, axis=1), cfg.get("g", 0.0)) * T)[:, None] * E
+            return cfg["albedo"] * out
+
+        return J
+
+    def reference(every):
+        by_id = {g.shape_id: g for g in grids}
+        (C_l, T_l), (C_r, _) = (march_ref(by_id[k], renderer.options.for_volume(k), o64, d64,
+                                           source=twin_source(k, every)) for k in ("left", "right"))
+        return C_l + T_l[:, None] * C_r
+
+    C_ref = reference(True)
+    assert C_ref.max() > 0.02  # there is scattered light
+    err = np.abs(C - C_ref)
+    print("max", err.max(), "mean", err.mean())
+    # float32 against float64 on box-shaped volumes (no surface walk offsets inside the march's
+    # pieces): 6e-6 seen; 1e-4 allowed
+    np.testing.assert_allclose(C, C_ref, atol=1e-4)
+    assert np.abs(C - reference(False)).max() > 5e-3  # the other volume's shadow is seen (7.7e-3 here)
