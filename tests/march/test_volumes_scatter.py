@@ -77,16 +77,18 @@ def _own_volume_only(original):
     return make_shadow
 
 
-def _check(sun, env, raycast_opts, seed0, spp=SPP, rc_spp=32):
-    vp_scene = _scene({"type": "volpath", "max_depth": 2}, sun, env)
+def _check(sun, env, raycast_opts, seed0, spp=SPP, rc_spp=32, volumes=None):
+    vp_scene = _scene({"type": "volpath", "max_depth": 2}, sun, env, volumes)
     vp = render_batches(vp_scene, vp_scene.integrator(), batches=BATCHES, spp=spp, seed0=seed0)
-    rs = _scene({"type": "raycast", "samples_per_voxel": 4.0, "termination": 0.0, **raycast_opts}, sun, env)
+    rs = _scene({"type": "raycast", "samples_per_voxel": 4.0, "termination": 0.0, **raycast_opts}, sun, env,
+                volumes)
     renderer = rs.integrator().renderer
     grids = renderer.grids(rs)
     assert len(grids) == 2
     floor = max(sample_bound(vp_scene, g) for g in grids) / (BATCHES * spp)
     plans = renderer.plans(rs)
-    assert all(p.source is not None for p in plans)  # both volumes scatter
+    scatters = {g.shape_id: bool(g.albedo) for g in grids}
+    assert [p.source is not None for p in plans] == [scatters[g.shape_id] for g in grids]
     rc = render_batches(rs, rs.integrator(), batches=4, spp=rc_spp, seed0=0)
     verdict, _ = agreement(rc, vp, alpha=0.001, floor=floor)
     print("two volumes", verdict, rc.mean(), vp.mean())
@@ -106,6 +108,13 @@ def _check(sun, env, raycast_opts, seed0, spp=SPP, rc_spp=32):
 
 def test_two_volumes_lit_by_a_directional_light_agree_with_volpath():
     _check(sun=True, env=None, raycast_opts={}, seed0=700)
+
+
+def test_an_absorbing_volume_shadows_a_scattering_one():
+    # the left cube with albedo 0 has no source of its own (its plan marches absorption only) but still
+    # attenuates the right sphere's shadow rays
+    volumes = {**TWO, "left": {**TWO["left"], "albedo": 0.0}}
+    _check(sun=True, env=None, raycast_opts={}, seed0=800, volumes=volumes)
 
 
 def test_two_volumes_lit_by_a_constant_environment_agree_with_volpath():
