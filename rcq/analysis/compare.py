@@ -171,9 +171,10 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     _check_comparable(scene)
     probe = mi.load_dict({"type": "raycast", "samples_per_voxel": 16.0, "termination": 0.0,
                           **(raycast_options or {})})
-    grid = probe.renderer.grid(scene)
+    grids = probe.renderer.grids(scene)  # several volumes: the first is the offsets' check's
+    grid = grids[0]
     os.makedirs(out_dir, exist_ok=True)
-    albedo = grid.albedo or 0.0
+    albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
     volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth})
@@ -192,7 +193,8 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     progress(f"agreement: volpath {B_vp} x {spp_vp} spp and raycast 4 x 32 spp at {res}x{res} ...")
     vp = render_batches(scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000, tick=tick)
     rc = render_batches(scene, probe, batches=4, spp=32, seed0=0, tick=tick)
-    floor = sample_bound(scene, grid) / (B_vp * spp_vp)
+    # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds
+    floor = max(sample_bound(scene, g) for g in grids) / (B_vp * spp_vp)
     verdict, t_img = agreement(rc, vp, alpha=0.01, floor=floor)
     t_image_plot(t_img, os.path.join(out_dir, "t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
