@@ -138,14 +138,7 @@ def shadow_transmittance(grid: Grid, x, w, t_max, dt, M, weight=None):
     lookup = grid.lookup
     while dr.hint(live, label="rcq_shadow_march"):
         s, e = segments.bounds(j, t0, t1, dt, n)
-        if weight is None:
-            tau += dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
-        else:
-            with dr.resume_grad():
-                tau_k = dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
-                if dr.grad_enabled(tau_k):
-                    dr.backward_from(weight * tau_k)
-            tau += dr.detach(tau_k)
+        tau += _segment_tau(lookup, a, b, s, e, sigma_scale, weight)
         j += 1.0
         live &= j < n
     return dr.exp(-tau)
@@ -189,20 +182,7 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M, 
         p0 = dr.maximum(start, lo)
         p1 = dr.minimum(t_hit, hi)
         piece = ends & (p1 > p0)
-        n = dr.select(piece, segments.count(p0, p1, dt), 0.0)
-        j = mi.Float(0.0)
-        while dr.hint(piece, label="rcq_shadow_piece"):
-            s, e = segments.bounds(j, p0, p1, dt, n)
-            if weight is None:
-                tau += dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
-            else:
-                with dr.resume_grad():
-                    tau_k = dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
-                    if dr.grad_enabled(tau_k):
-                        dr.backward_from(weight * tau_k)
-                tau += dr.detach(tau_k)
-            j += 1.0
-            piece &= j < n
+        tau += _piece_depth(lookup, a, b, p0, p1, dt, sigma_scale, piece, weight)
         start = dr.select(entering & ~inside, t_hit, start)
         inside = dr.select(entering, True, dr.select(leaving, False, inside))
         live &= valid & (t_hit < hi)
@@ -212,17 +192,33 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M, 
 
 
 @dr.syntax
-def _piece_depth(lookup, a, b, p0, p1, dt, sigma_scale, piece):
-    """Optical depth of the pieces [p0, p1] of the unit-cube rays a + t b, midpoint rule at dt."""
+def _piece_depth(lookup, a, b, p0, p1, dt, sigma_scale, piece, weight=None):
+    """Optical depth of the pieces [p0, p1] of the unit-cube rays a + t b, midpoint rule at dt
+    (``weight``: reverse mode, see :func:`_segment_tau`)."""
     n = dr.select(piece, segments.count(p0, p1, dt), 0.0)
     tau = mi.Float(0.0)
     j = mi.Float(0.0)
     while dr.hint(piece, label="rcq_shadow_piece"):
         s, e = segments.bounds(j, p0, p1, dt, n)
-        tau += dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+        tau += _segment_tau(lookup, a, b, s, e, sigma_scale, weight)
         j += 1.0
         piece &= j < n
     return tau
+
+
+def _segment_tau(lookup, a, b, s, e, sigma_scale, weight=None):
+    """The optical depth of the segment [s, e] of the unit-cube rays a + t b (midpoint rule).
+
+    ``weight`` (reverse mode): the adjoint of this depth; its gradient is
+    back-propagated here and the depth returned detached, so that the
+    shadow march's state holds no AD graph."""
+    if weight is None:
+        return dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+    with dr.resume_grad():
+        tau = dr.maximum(lookup.eval(a + b * (0.5 * (s + e)))[0], 0.0) * sigma_scale * (e - s)
+        if dr.grad_enabled(tau):
+            dr.backward_from(weight * tau)
+    return dr.detach(tau)
 
 
 def _media_frames(exit: MediaExit, ray):
