@@ -170,7 +170,9 @@ class _AttachedOptions:
 
     def __init__(self, opts, inputs: dict):
         self._opts = opts
-        self.empty_space_skipping = False  # a block empty now still has a gradient: not even built
+        #: the parameters a gradient is asked of: empty_blocks keeps only the blocks where they have no
+        #: derivative either (rcq.march.skip, "Gradients")
+        self.gradient_of = frozenset(inputs)
         self.tf = opts.tf
         if opts.tf is not None and any(k in inputs for k in TF_ARRAYS):
             pts = opts.tf.points
@@ -411,9 +413,12 @@ class VolumeRenderer:
         """The march's pieces with the parameters in ``inputs`` (default: :meth:`gradient_inputs`)
         attached: the lookup gathers from the scene's own tensor, the medium's
         scale, the TF's colours and opacities and the Phong coefficients are
-        the scene's Dr.Jit values. Built afresh (no caches), without empty-space
-        skipping (a block empty now has a gradient all the same). Raises
-        OptionError, naming the option to change, where a gradient cannot be had."""
+        the scene's Dr.Jit values. Built afresh (no caches). Empty-space
+        skipping is kept where ``empty_space_skipping`` is on, on the blocks
+        where the asked parameters have no derivative either (the rule per
+        parameter kind: :func:`rcq.march.skip.empty_blocks`, "Gradients"), so
+        the gradient is the one without skipping. Raises OptionError, naming
+        the option to change, where a gradient cannot be had."""
         inputs = self.gradient_inputs(scene) if inputs is None else inputs
         opts = self.options
         _check_differentiable(opts, inputs)
@@ -436,9 +441,6 @@ class VolumeRenderer:
             aopts = _AttachedOptions(opts, inputs)
             lights, view = self._lights_and_view(scene)
             plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=None)
-        if plan.skipper is not None and plan.skipper.rates is None:
-            plan.skipper = None
-        # error_target: the walk that gives each ray its step stays (built here with no flags set)
         return plan
 
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None):

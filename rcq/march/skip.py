@@ -124,17 +124,67 @@ def _zero_corner(table) -> float:
 
 
 def empty_blocks(grid: Grid, opts, k: int = BLOCK, *, classified=None, table=None) -> np.ndarray:
-    """(BZ, BY, BX) bool: blocks where every sample has zero opacity.
+    r"""(BZ, BY, BX) bool: blocks where every sample has zero opacity.
 
     ``classified``: the pre-classified RGBA lookup (``order="pre"``);
     ``table``: the pre-integration table (``order="preintegrated"``).
+    ``opts.gradient_of`` (the plan of a gradient,
+    :meth:`rcq.renderer.VolumeRenderer.gradient_plan`): the parameters asked.
+
+    **Gradients.** Skipping a block is exact for a gradient when every sample
+    in it contributes nothing to it either. The replay back-propagates, per
+    sample, :math:`w_\tau\,\tau_i + w_c\cdot c_i` with
+    :math:`w_c = \delta C\,T_i a_i` (:mod:`rcq.march.adjoint`). In a block
+    that is empty by the rules above :math:`\tau_i = 0` and
+    :math:`a_i = 0` exactly, so the colour's term is 0 for every parameter
+    (TF colours, Phong coefficients, the data through the shading normal, the
+    single-scattering source); what is left is
+    :math:`w_\tau\,\partial\tau_i/\partial\theta`, per kind:
+
+    * TF mode (post, pre, Goss; the TF's colours and opacities, the data):
+      the opacity is :math:`\alpha = \mathrm{clip}(\alpha_k + t(\alpha_{k+1}
+      - \alpha_k), 0, 1)` (:meth:`rcq.optics.transfer.LinearTF.eval_arrays`;
+      pre: the same at the voxels, then interpolated). Mathematically, where
+      that is 0 its derivative in the control-point opacities is one-sided:
+      :math:`h_j(v)` (the hat of point j, nonzero on
+      :math:`(x_{j-1}, x_{j+1})`) from above, 0 from below; and in the data at
+      a point where the opacity rises, the slope of the rising side. The
+      gradient rcq computes, with or without skipping, takes the clamped side:
+      the clip's derivative at its bound is 0 (Dr.Jit's ``maximum`` passes a
+      tie's gradient to its second argument, the bound: pinned by
+      ``tests/test_gradients_skip.py``). So wherever the computed opacity is 0,
+      :math:`\partial\alpha/\partial\theta = 0` for the opacities, the data
+      (:math:`\partial\alpha/\partial t` is multiplied by the same 0) and
+      trivially the colours: the forward rule is exact for every TF
+      parameter, and kept as it is. (Were the derivative from above wanted,
+      no block could be skipped for the opacities, since the hats cover every
+      value, and for the data only blocks whose range keeps clear of the
+      closed support of the opacity.) Pre-integrated (the data only; the
+      table's TF gradients are refused): the table is 0 on every entry the
+      bilinear lookup reads below the zero corner, so is its derivative.
+    * Physical mode (the data, the medium's ``scale``):
+      :math:`\tau = \max(v, 0)\,s\,\ell`, so :math:`\partial\tau/\partial v
+      = s\,\ell\,[v > 0]` (Dr.Jit's ``maximum`` at a tie, and
+      :meth:`rcq.march.adjoint.Replay.by_cells`'s explicit ``v > 0``) and
+      :math:`\partial\tau/\partial s = \max(v, 0)\,\ell`. Both are 0 where
+      :math:`v \le 0`, which holds at every sample of a block whose data are
+      all :math:`\le 0` (a convex combination of non-positive numbers is
+      non-positive in float32 too), but not where only :math:`s = 0` makes
+      the block empty: the gradient keeps those (``empty &= max <= 0``). As
+      above, this is the derivative from the clamped side; from above
+      (increasing a zero density) no block would be skippable.
     """
     # Rounding to the stored format (float16, uint8) is monotone: a block's
     # stored extrema are the stored values of its extrema.
     stored = grid.lookup.stored if grid.lookup is not None else (lambda v: np.asarray(v, np.float64))
     if opts.tf is None:
         _, mx = data_bounds(grid, k)
-        return stored(mx) * grid.scale <= 0.0
+        empty = stored(mx) * grid.scale <= 0.0
+        if getattr(opts, "gradient_of", None):
+            # a gradient of the data or the scale: tau = max(v, 0) s l, d tau/d s = max(v, 0) l, so a block
+            # whose data are all <= 0 (whatever s); see "Gradients" above
+            empty &= stored(mx) <= 0.0
+        return empty
     if opts.order == "preintegrated":
         _, mx = data_bounds(grid, k)
         return stored(mx) <= _zero_corner(table)
