@@ -153,6 +153,9 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", type=int, default=64, help="true and final grid size (start: 16)")
     ap.add_argument("--scale", type=float, default=4.0)
     ap.add_argument("--prb-spp", type=int, default=8, help="prbvolpath's samples per pixel (tutorial: 8)")
+    ap.add_argument("--prb-search", default="",
+                    help="more prbvolpath spp, e.g. 16,32,64: run in turn until one reaches raycast's final "
+                         "image and volume errors (the comparison at equal error)")
     ap.add_argument("--raycast-spp", type=int, default=1)
     ap.add_argument("--target-spp", type=int, default=1024)
     ap.add_argument("--rounds", type=int, default=3,
@@ -185,19 +188,39 @@ def main(argv=None) -> int:
               f"(16^3 {row['seconds_per_iteration_16']:.3f}, 64^3 {row['seconds_per_iteration_64']:.3f}), "
               f"image MSE {row['final_image_mse']:.3g} (PSNR {row['final_psnr_db']:.1f} dB), "
               f"volume RMSE {row['volume_rmse']:.4f} (start {row['volume_rmse_start']:.4f})")
+    search = [int(x) for x in args.prb_search.split(",") if x]
+    ref = next((r for r in rows if r["integrator"] == "raycast"), None)
+    equal = None
+    for spp in search if ref is not None else ():
+        row = run("prbvolpath", truth, targets, sensors, iterations=args.iterations, lr=args.lr, spp=spp,
+                  scale=args.scale)
+        row["integrator"] = f"prbvolpath@{spp}"
+        rows.append(row)
+        reached = row["final_image_mse"] <= ref["final_image_mse"] and row["volume_rmse"] <= ref["volume_rmse"]
+        print(f"prbvolpath spp {spp:3d}: {row['seconds_per_iteration']:.3f} s/iteration, image MSE "
+              f"{row['final_image_mse']:.3g}, volume RMSE {row['volume_rmse']:.4f}: "
+              f"{'reaches' if reached else 'does not reach'} raycast's errors; "
+              f"{row['seconds_per_iteration'] / ref['seconds_per_iteration']:.1f}x raycast's time")
+        if reached:
+            equal = row["integrator"]
+            break
     by = {r["integrator"]: r for r in rows}
-    alt = alternate(rows, targets, sensors, args.lr, args.rounds) if args.rounds else {}
+    timed = [r for r in rows if r["integrator"] in ("raycast", "prbvolpath", equal)]
+    alt = alternate(timed, targets, sensors, args.lr, args.rounds) if args.rounds else {}
     if "raycast" in by and "prbvolpath" in by:
         print(f"prbvolpath / raycast seconds per iteration: "
               f"{by['prbvolpath']['seconds_per_iteration'] / by['raycast']['seconds_per_iteration']:.1f}x")
         if alt:
             print(f"alternated, {args.rounds} rounds at 64^3: raycast {alt['raycast']:.3f} s, prbvolpath "
                   f"{alt['prbvolpath']:.3f} s per iteration: {alt['prbvolpath'] / alt['raycast']:.1f}x")
+            if equal:
+                print(f"alternated at equal error: {equal} {alt[equal]:.3f} s: {alt[equal] / alt['raycast']:.1f}x")
     if args.figure:
         figure(rows, truth, targets, args.figure)
     with open(args.json, "w", encoding="utf-8") as fh:
         json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(),
-                   "args": vars(args), "alternated": alt, "rows": [{k: v for k, v in r.items() if not k.startswith("_")}
+                   "args": vars(args), "alternated": alt, "equal_error": equal,
+                   "rows": [{k: v for k, v in r.items() if not k.startswith("_")}
                                                 for r in rows]}, fh, indent=1)
     return 0
 

@@ -241,11 +241,13 @@ class VolumeRenderer:
         key = (id(scene), tuple(float(t[0]) if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
                                 else t.array.index for t in tensors))
         if self._grid is None or key != self._grid_key:
+            # the same scene with new data: its gridvolumes' placements are kept (rcq.volume.grid._rebound)
+            previous = self._grids if self._grid_key is not None and key[0] == self._grid_key[0] else None
             self._grid, self._grids = None, []
             for caches in self._volume_caches:
                 for cache in caches.values():
                     cache.clear()
-            grids = find_grids(scene, self.options.data_format)
+            grids = find_grids(scene, self.options.data_format, previous)
             self._check_volume_tf(grids)
             self._volume_caches = [self.caches] + [{name: Cache() for name in CACHES} for _ in grids[1:]]
             self._grid, self._grids = grids[0], grids

@@ -52,6 +52,10 @@ class Grid:
     _stored: dict = field(default_factory=dict, repr=False)
     #: per-block (min, max) of the data, by block size (rcq.march.skip)
     block_bounds: dict = field(default_factory=dict, repr=False)
+    #: the gridvolume's placement as :func:`find_grids` saw it, and whether its check against Mitsuba named
+    #: one filter and wrap mode: new data in the same gridvolume are rebound to this placement
+    signature: tuple | None = field(default=None, repr=False)
+    checked_alone: bool = field(default=False, repr=False)
 
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -178,9 +182,13 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
     return _grid_of(shapes[0], data_format)
 
 
-def find_grids(scene, data_format: str = "float32") -> list[Grid]:
+def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None = None) -> list[Grid]:
     """Every medium of the scene as a grid, in the order of its shapes: one per medium (a medium that is
-    the interior of several shapes is read once; its ``shape`` is the first, ``shapes`` all)."""
+    the interior of several shapes is read once; its ``shape`` is the first, ``shapes`` all).
+
+    ``previous``: the grids of an earlier call on the same scene; a medium whose
+    gridvolume only holds new values is rebound to them (:func:`_rebound`)
+    instead of being placed and checked anew."""
     shapes = volume_shapes(scene)
     if not shapes:
         raise _no_volume()
@@ -191,8 +199,62 @@ def find_grids(scene, data_format: str = "float32") -> list[Grid]:
         if same:
             same[0].shapes.append(shape)
             continue
-        grids.append(_grid_of(shape, data_format))
+        old = [g for g in previous or () if g.medium is not None and g.medium.ptr == ptr and g.shape is not None
+               and g.shape.ptr == shape.ptr]
+        grid = _rebound(old[0], data_format) if old else None
+        grids.append(grid if grid is not None else _grid_of(shape, data_format))
     return grids
+
+
+def _volume_signature(params, key: str = "sigma_t.data"):
+    """What places a gridvolume, as far as Python can see it: the object, its resolution and its world box
+    (Mitsuba 3.9.1 traverses no ``to_world``: a new placement is a new gridvolume, or at least a new box)."""
+    vol = params.properties[key][2]
+    box = vol.bbox()
+    return (vol.ptr, tuple(int(n) for n in vol.resolution()), tuple(np.array(box.min, np.float64)),
+            tuple(np.array(box.max, np.float64)))
+
+
+def _rebound(old: Grid, data_format: str) -> Grid | None:
+    """``old`` with its medium's new data, or None where it must be read afresh.
+
+    The placement (``to_local``), the filter and wrap mode found by
+    :func:`_check_against_mitsuba` and the medium's constants are the old
+    grid's when the gridvolume is the same object with the same resolution and
+    world box, and the old check was not ambiguous (data constant at the old
+    check match every filter and wrap mode: the new data then get the full
+    check). The new data are still refused where they hold NaN or Inf, and
+    the medium's scale is read again. A homogeneous medium is read afresh
+    (it is cheap)."""
+    med = old.medium
+    if med.class_name() == "HomogeneousMedium" or not old.checked_alone:
+        return None
+    params = mi.traverse(med)
+    if "sigma_t.data" not in params or _volume_signature(params) != old.signature:
+        return None
+    data = np.array(params["sigma_t.data"], dtype=np.float32)
+    if data.ndim != 4 or data.shape[3] != 1 or data.shape[:3] != old.data.shape:
+        return None
+    data = data[..., 0]
+    _check_finite(data)
+    old.lookup = None  # free the old storage before the new one is made
+    grid = Grid(data=data, to_local=old.to_local, scale=float(params["scale"]) if "scale" in params else 1.0,
+                albedo=old.albedo, shape_id=old.shape_id, wrap=old.wrap, filter=old.filter, shape=old.shape,
+                shapes=[old.shape], medium=med, phase_g=old.phase_g, phase_name=old.phase_name)
+    grid.signature, grid.checked_alone = old.signature, True
+    del data
+    grid.store(data_format)
+    return grid
+
+
+def _check_finite(data: np.ndarray) -> None:
+    bad = ~np.isfinite(data)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0][::-1])
+        raise SceneError(
+            f"the 'sigma_t' grid holds {int(bad.sum())} NaN/Inf values "
+            f"(first at voxel x,y,z={idx}); clean the data before rendering"
+        )
 
 
 def _grid_of(shape, data_format: str) -> Grid:
@@ -217,13 +279,7 @@ def _grid_of(shape, data_format: str) -> Grid:
             "(a scalar field). Select one channel when writing the .vol file."
         )
     data = data[..., 0]
-    bad = ~np.isfinite(data)
-    if bad.any():
-        idx = tuple(int(i) for i in np.argwhere(bad)[0][::-1])
-        raise SceneError(
-            f"the 'sigma_t' grid holds {int(bad.sum())} NaN/Inf values "
-            f"(first at voxel x,y,z={idx}); clean the data before rendering"
-        )
+    _check_finite(data)
     albedo = None
     if "albedo.value.value" in params:
         albedo = float(np.array(params["albedo.value.value"]).ravel()[0])
@@ -248,16 +304,18 @@ def _grid_of(shape, data_format: str) -> Grid:
     )
     del data  # the grid holds it; store() may replace it by a view of the padded copy
     if not homogeneous:
-        _check_against_mitsuba(grid, med)
+        grid.checked_alone = _check_against_mitsuba(grid, med)
+        grid.signature = _volume_signature(params)
     grid.store(data_format)
     return grid
 
 
-def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> None:
+def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> bool:
     """Compare our lookup with the medium's own sigma_t at random points beyond the grid's box (where a
     rotated grid's bounding box and its wrap mode reach) and inside it; sets ``grid.filter`` and
     ``grid.wrap`` to the gridvolume's ``filter_type`` and ``wrap_mode``, the pair whose twin
-    (:func:`lookup_ref`) matches Mitsuba there."""
+    (:func:`lookup_ref`) matches Mitsuba there. Returns whether that pair was the only one that matched
+    (False: the data could not tell them apart, e.g. constant data)."""
     rng = np.random.default_rng(seed)
     inside = rng.uniform(0.02, 0.98, size=(n, 3))
     outside = rng.uniform(-1.6, 2.6, size=(8 * n, 3))
@@ -290,6 +348,7 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> No
             f"{', '.join(f'{f}/{w} {e:.3g}' for (f, w), e in errs.items())}); please report this scene"
         )
     grid.filter, grid.wrap = found[0]  # constant data matches all: trilinear and clamp, the defaults
+    return len(found) == 1
 
 
 def _wrap_ref(i: np.ndarray, n: int, wrap: str) -> np.ndarray:
