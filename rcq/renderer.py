@@ -526,8 +526,9 @@ class VolumeRenderer:
                     and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
                 # physical absorption: the explicit adjoint, gathered per cell (Replay.by_cells), from the
                 # detached lookup (the same float32 values, padded the same way)
-                replay.by_cells(self._grid.lookup)
-                plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=self._grid.lookup))
+                rows = self._grid.row_lookup()  # the replay indexes cells row by row (not rcq.volume.packed's bricks)
+                replay.by_cells(rows)
+                plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
             if replay.cells is not None:
                 dr.eval(replay.cells)

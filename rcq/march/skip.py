@@ -144,7 +144,9 @@ def empty_blocks(grid: Grid, opts, k: int = BLOCK, *, classified=None, table=Non
     * TF mode (post, pre, Goss; the TF's colours and opacities, the data):
       the opacity is :math:`\alpha = \mathrm{clip}(\alpha_k + t(\alpha_{k+1}
       - \alpha_k), 0, 1)` (:meth:`rcq.optics.transfer.LinearTF.eval_arrays`;
-      pre: the same at the voxels, then interpolated). Mathematically, where
+      :meth:`~rcq.optics.transfer.LinearTF.eval`, the data's gradient alone,
+      clips its segment's line alike; pre: the same at the voxels, then
+      interpolated). Mathematically, where
       that is 0 its derivative in the control-point opacities is one-sided:
       :math:`h_j(v)` (the hat of point j, nonzero on
       :math:`(x_{j-1}, x_{j+1})`) from above, 0 from below; and in the data at

@@ -56,6 +56,10 @@ class Grid:
     #: one filter and wrap mode: new data in the same gridvolume are rebound to this placement
     signature: tuple | None = field(default=None, repr=False)
     checked_alone: bool = field(default=False, repr=False)
+    #: store the lookup's grid in bricks (:class:`rcq.volume.packed.PackedLookup`: the same values,
+    #: fewer cache misses); False: :class:`rcq.volume.lookup.DataLookup`, e.g. to differentiate
+    packed: bool = True
+    _rows: object = field(default=None, repr=False)  # row_lookup()'s, when lookup is packed
 
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -86,8 +90,9 @@ class Grid:
         """Store the data for the kernel's lookup (:class:`rcq.volume.lookup.DataLookup`):
         ``float32`` (exact), ``float16`` (half the memory) or ``uint8`` (a quarter)."""
         from rcq.volume.lookup import PAD, DataLookup
+        from rcq.volume.packed import PackedLookup
 
-        self.lookup = None  # free the old storage before the new one is made
+        self.lookup = self._rows = None  # free the old storage before the new one is made
 
         def adopt(padded):
             # float32: the padded host copy's interior is the data itself, so
@@ -96,12 +101,25 @@ class Grid:
             self.data = padded[PAD:-PAD, PAD:-PAD, PAD:-PAD]
 
         try:
-            self.lookup = DataLookup(self.data, data_format, adopt=adopt, wrap=self.wrap, filter=self.filter)
+            # bricks for the trilinear filter (rcq.volume.packed); nearest reads one voxel, row by row
+            kind = PackedLookup if self.packed and self.filter == "trilinear" else DataLookup
+            self.lookup = kind(self.data, data_format, adopt=adopt, wrap=self.wrap, filter=self.filter)
         except Exception:
             self.data_format = None  # nothing usable: the next render tries again (and says why)
             raise
         self.data_format = data_format
         return self.lookup
+
+    def row_lookup(self):
+        """The lookup as :class:`rcq.volume.lookup.DataLookup` stores it, row by row (what the adjoint's
+        replay by cells indexes): the grid's own when it is one, else one made for it (and kept)."""
+        from rcq.volume.lookup import DataLookup
+
+        if type(self.lookup) is DataLookup:
+            return self.lookup
+        if self._rows is None:
+            self._rows = DataLookup(self.data, self.data_format or "float32", wrap=self.wrap, filter=self.filter)
+        return self._rows
 
     def stored_data(self) -> np.ndarray:
         """The grid as the lookup stores it, which the float64 twins read: the
@@ -237,10 +255,10 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
         return None
     data = data[..., 0]
     _check_finite(data)
-    old.lookup = None  # free the old storage before the new one is made
+    old.lookup = old._rows = None  # free the old storage before the new one is made
     grid = Grid(data=data, to_local=old.to_local, scale=float(params["scale"]) if "scale" in params else 1.0,
                 albedo=old.albedo, shape_id=old.shape_id, wrap=old.wrap, filter=old.filter, shape=old.shape,
-                shapes=[old.shape], medium=med, phase_g=old.phase_g, phase_name=old.phase_name)
+                shapes=[old.shape], medium=med, phase_g=old.phase_g, phase_name=old.phase_name, packed=old.packed)
     grid.signature, grid.checked_alone = old.signature, True
     del data
     grid.store(data_format)

@@ -1,0 +1,200 @@
+r"""The trilinear lookup from a grid stored in bricks: the same values, fewer cache misses per sample.
+
+:class:`rcq.volume.lookup.DataLookup` stores the padded grid row by row
+(x fastest). A ray that crosses the grid obliquely then moves to new rows,
+new cache lines and new pages at almost every sample, and in the march the
+lookup's time is that of its cache misses, not of its gathers: measured
+in one process (``benchmarks/packing.py``, BENCHMARKS.md "Fewer gathers
+per sample"), replacing the eight-gather lookup by a one-gather
+nearest-voxel read left the march's kernel time nearly unchanged, while a
+lookup without memory (an analytic field) took a fraction of it.
+
+This module stores the same padded grid in bricks of :data:`BRICK`\ :sup:`3`
+voxels, each contiguous (x, then y, then z inside a brick; bricks in the
+same order), so that a ray's samples stay within a few kilobytes for
+several steps. A voxel at padded coordinates (X, Y, Z) sits at
+
+.. math::
+
+    \mathrm{idx} = \sum_{k} \lfloor X_k / B \rfloor\, S_k + (X_k \bmod B)\, B^{k}
+
+with :math:`S_k` the stride from one brick to the next along axis k. The
+index is a sum of one term per axis, so the eight corners (and the
+gradient's 32-voxel stencil) need the terms of two (four) coordinates per
+axis, computed by shifts and masks, and one addition per corner.
+
+Everything else is :class:`~rcq.volume.lookup.DataLookup`'s: the same
+stored value per corner (the same encoding, the same 32-bit word per 8- or
+16-bit value), the same weights, the same nested ``lerp`` in the same
+order, the same wrap modes (each corner's coordinate wrapped per axis before
+its term is taken), so the images are equal bit for bit. The memory is the
+same up to rounding each padded axis up to a multiple of :data:`BRICK`.
+
+Records that pack neighbours (two float32 in one 64-bit word, two halves or
+a 2x2 quad of uint8 codes in one 32-bit word, one gather for several
+corners) were measured too: faster in a loop that only looks up along an
+axis, slower in the march, where doubling or quadrupling the bytes per voxel
+costs more cache misses than the gathers save. :func:`half_to_float` (an
+exact half decode without denormals, also used here) is what those records used.
+
+Decoding a half without denormals: the half's magnitude bits moved up by 13
+places sit in float32's mantissa and (low) exponent field. A normal half
+(exponent :math:`e \ge 1`) is then re-biased by adding :math:`112 \cdot 2^{23}`
+(127 - 15). A subnormal one, :math:`m\,2^{-24}`, re-biased by :math:`113
+\cdot 2^{23}` reads :math:`2^{-14}(1 + m/1024)`, from which :math:`2^{-14}`
+is subtracted exactly (Sterbenz). Multiplying the moved bits by
+:math:`2^{112}` would be shorter, but reads float32 denormals, which Dr.Jit's
+LLVM kernels flush to zero (measured: errors of :math:`9\cdot10^{-6}`).
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from rcq.errors import OptionError
+from rcq.volume.lookup import PAD, DataLookup, _lerp, _stencil_gradient
+
+#: edge of a brick, in voxels (a power of two)
+BRICK = 8
+_SHIFT = BRICK.bit_length() - 1
+
+
+def half_to_float(w, high: bool, signed: bool = True):
+    """The half in the low (``high`` False) or high 16 bits of the UInt32 ``w``, as an exact float32
+    (``signed`` False: its magnitude). Derivation in the module's docstring."""
+    if high:
+        moved, sign = (w >> 3) & 0x0FFFE000, w & 0x80000000
+    else:
+        moved, sign = (w << 13) & 0x0FFFE000, (w << 16) & 0x80000000
+    normal = dr.reinterpret_array(mi.Float, moved + (112 << 23))
+    sub = dr.reinterpret_array(mi.Float, moved + (113 << 23)) - 2.0 ** -14
+    mag = dr.select(moved < (1 << 23), sub, normal)
+    if not signed:
+        return mag
+    return dr.reinterpret_array(mi.Float, dr.reinterpret_array(mi.UInt32, mag) | sign)
+
+
+class PackedLookup(DataLookup):
+    """:class:`~rcq.volume.lookup.DataLookup` with the padded grid stored in bricks of
+    BRICK^3 voxels: the same values bit for bit, fewer cache lines and pages per ray.
+    Not for differentiation (the bricks are built on the host)."""
+
+    #: the march may read its values one iteration ahead (rcq.march.march.READ_AHEAD)
+    read_ahead = True
+
+    def cell(self, p):
+        raise NotImplementedError("PackedLookup has no row-by-row cell index: the replay by cells needs "
+                                  "Grid.row_lookup()")
+
+    def corner_offsets(self):
+        raise NotImplementedError("PackedLookup's corners are not constant offsets: use Grid.row_lookup()")
+
+    def _store(self, padded: np.ndarray) -> None:
+        if self.filter != "trilinear":
+            raise OptionError(f"PackedLookup reads the trilinear filter only (got filter {self.filter!r}); "
+                              "use DataLookup")
+        B = BRICK
+        shape = padded.shape  # (Z + 2 PAD, Y + 2 PAD, X + 2 PAD)
+        nb = [-(-s // B) for s in shape]
+        if B**3 * nb[0] * nb[1] * nb[2] >= 2**32:
+            raise OptionError(f"a {shape[2] - 2 * PAD}x{shape[1] - 2 * PAD}x{shape[0] - 2 * PAD} grid in "
+                              f"{B}^3 bricks has more voxels than 32-bit indices reach; crop or downsample it")
+        self.bricks = (nb[2], nb[1], nb[0])
+        #: per axis (x, y, z): the index step from one brick to the next
+        self.brick_strides = (B**3, B**3 * nb[2], B**3 * nb[2] * nb[1])
+        # The rows go to the device as DataLookup stores them (8- and 16-bit values in the
+        # 32-bit words that hold them), and one kernel reorders them into bricks there (on the
+        # host, a transposed copy would be a second host copy and single-threaded). Beyond the
+        # padded grid the bricks hold edge copies, which no lookup reads.
+        super()._store(padded)
+        rows = self.array
+        per_word = 4 // padded.itemsize
+        bits = 32 // per_word
+        Zp, Yp, Xp = shape
+        w = dr.arange(mi.UInt32, B**3 * nb[0] * nb[1] * nb[2] // per_word)
+        out = None
+        for k in range(per_word):
+            j = w * per_word + k  # the element's place in brick order
+            b = j >> (3 * _SHIFT)
+            bx, by, bz = b % nb[2], (b // nb[2]) % nb[1], b // (nb[2] * nb[1])
+            x = dr.minimum(bx * B + (j & (B - 1)), Xp - 1)
+            y = dr.minimum(by * B + ((j >> _SHIFT) & (B - 1)), Yp - 1)
+            z = dr.minimum(bz * B + ((j >> (2 * _SHIFT)) & (B - 1)), Zp - 1)
+            i = (z * Yp + y) * Xp + x  # its place in the rows
+            if per_word == 1:
+                out = dr.gather(mi.Float, rows, i)
+                break
+            code = (dr.gather(mi.UInt32, rows, i // per_word) >> ((i % per_word) * bits)) & ((1 << bits) - 1)
+            out = code if out is None else out | (code << (k * bits))
+        del rows
+        self.array = out
+        dr.eval(self.array)
+
+    def _fetch(self, idx):
+        if self.format != "float16":
+            return super()._fetch(idx)
+        word = dr.gather(mi.UInt32, self.array, idx >> 1)
+        return half_to_float(word >> ((idx & 1) << 4), False)
+
+    def _term(self, X, axis: int):
+        """The part of a voxel's index that its padded coordinate X along ``axis`` gives."""
+        local = X & (BRICK - 1)
+        return (X >> _SHIFT) * self.brick_strides[axis] + (local << (_SHIFT * axis) if axis else local)
+
+    def _coords(self, p, axis: int, offsets):
+        """Weight and ``{offset: padded coordinate}`` along one axis, as DataLookup reads them."""
+        n = float(self.res[axis])
+        x = dr.fma(p[axis], n, -0.5)
+        if self.wrap == "clamp":
+            # As rcq.volume.lookup._cell: the padding covers offsets -2 to 2 of x0 in [-1, N].
+            x = dr.minimum(dr.select(x > -1.0, x, -1.0), n)
+            x0 = dr.floor(x)
+            X0 = mi.UInt32(x0 + float(PAD))
+            return x - x0, {o: X0 + o if o >= 0 else X0 - (-o) for o in offsets}
+        x = dr.select(dr.isfinite(x), x, -0.5)  # a missed ray's point at t = inf reads a valid index
+        x0 = dr.floor(x)
+        out = {}
+        for o in offsets:
+            # As DataLookup._wrapped (rcq.volume.lookup).
+            i = x0 + float(o)
+            period = n if self.wrap == "repeat" else 2.0 * n
+            q = i - period * dr.floor(i / period)
+            q = dr.select(q < 0.0, q + period, dr.select(q >= period, q - period, q))
+            m = q if self.wrap == "repeat" else dr.select(q < n, q, 2.0 * n - 1.0 - q)
+            m = dr.clip(m, 0.0, n - 1.0)
+            out[o] = mi.UInt32(m + float(PAD))
+        return x - x0, out
+
+    def _voxels(self, p, offsets):
+        """``(at, w)``: ``at(ix, iy, iz)`` reads the voxel at those offsets (each in ``offsets``) from
+        the cell's corner; w the weights."""
+        w, terms = [], []
+        for axis in range(3):
+            wa, X = self._coords(p, axis, offsets)
+            w.append(wa)
+            terms.append({o: self._term(x, axis) for o, x in X.items()})
+        cache = {}
+
+        def at(ix, iy, iz):
+            key = (ix, iy, iz)
+            if key not in cache:
+                cache[key] = self._fetch(terms[0][ix] + terms[1][iy] + terms[2][iz])
+            return cache[key]
+
+        return at, w
+
+    def eval(self, p):
+        """``[v]`` at unit-cube points p, equal to :meth:`DataLookup.eval` bit for bit."""
+        at, (fx, fy, fz) = self._voxels(p, (0, 1))
+        c00 = _lerp(at(0, 0, 0), at(1, 0, 0), fx)
+        c10 = _lerp(at(0, 1, 0), at(1, 1, 0), fx)
+        c01 = _lerp(at(0, 0, 1), at(1, 0, 1), fx)
+        c11 = _lerp(at(0, 1, 1), at(1, 1, 1), fx)
+        return [_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)]
+
+    def eval_gradient(self, p):
+        """Value and central differences, equal to :meth:`DataLookup.eval_gradient` bit for bit."""
+        at, w = self._voxels(p, (-1, 0, 1, 2))
+        return _stencil_gradient(at, w, self.res)
