@@ -72,7 +72,7 @@ INTEGRATORS = {"raycast": {"type": "raycast"}, "prbvolpath": {"type": "prbvolpat
 
 
 def run(name: str, truth: np.ndarray, targets, sensors, *, iterations: int, lr: float, spp: int, scale: float,
-        start_res: int = 16, eval_spp: int = 64, progress=None) -> dict:
+        start_res: int = 16, eval_spp: int = 64, volpath_spp: int = 256, progress=None) -> dict:
     import drjit as dr
     import mitsuba as mi
 
@@ -92,6 +92,12 @@ def run(name: str, truth: np.ndarray, targets, sensors, *, iterations: int, lr: 
         grid = np.array(dr.resample(mi.TensorXf(grid[..., None]), (n, n, n, 1), filter="linear"))[..., 0]
     finals = fit.render_views(scene, sensors, spp=eval_spp, seed=12345)
     mse = float(np.mean([np.mean((a - b) ** 2) for a, b in zip(finals, targets, strict=True)]))
+    # the same judge for both: the fitted grid rendered by volpath (an integrator's own render of its fit
+    # carries its own noise: prbvolpath's at eval_spp, none for raycast)
+    judged = fit.render_views(mi.load_dict(scene_dict(grid, {"type": "volpath", "max_depth": 64}, scale)), sensors,
+                              spp=volpath_spp, seed=777) if volpath_spp else None
+    mse_volpath = None if judged is None else float(np.mean([np.mean((a - b) ** 2)
+                                                             for a, b in zip(judged, targets, strict=True)]))
     secs = res.seconds
     steady = secs[2:half] + secs[half + 2:] if half > 2 else secs[1:]
     return {"integrator": name, "spp": spp, "iterations": iterations, "lr": lr,
@@ -99,7 +105,7 @@ def run(name: str, truth: np.ndarray, targets, sensors, *, iterations: int, lr: 
             "seconds_per_iteration_16": float(np.median(secs[2:half] or secs[:max(half, 1)])),
             "seconds_per_iteration_64": float(np.median(secs[half + 2:] or secs[half:])) if half else None,
             "total_seconds": float(sum(secs)), "loss": res.loss,
-            "final_image_mse": mse,
+            "final_image_mse": mse, "final_image_mse_volpath": mse_volpath, "volpath_spp": volpath_spp,
             "final_psnr_db": float(np.mean([fit.psnr(a, b) for a, b in zip(finals, targets, strict=True)])),
             "volume_rmse": float(np.sqrt(np.mean((grid - truth) ** 2))),
             "volume_rmse_start": float(np.sqrt(np.mean((0.003 - truth) ** 2))),
@@ -153,6 +159,9 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", type=int, default=64, help="true and final grid size (start: 16)")
     ap.add_argument("--scale", type=float, default=4.0)
     ap.add_argument("--prb-spp", type=int, default=8, help="prbvolpath's samples per pixel (tutorial: 8)")
+    ap.add_argument("--judge", default="volpath", choices=("volpath", "own"),
+                    help="equal image error judged on volpath's render of each fit (default) or each "
+                         "integrator's own render (prbvolpath's then carries its noise)")
     ap.add_argument("--prb-search", default="",
                     help="more prbvolpath spp, e.g. 16,32,64: run in turn until one reaches raycast's final "
                          "image and volume errors (the comparison at equal error)")
@@ -186,7 +195,8 @@ def main(argv=None) -> int:
         rows.append(row)
         print(f"{name:10s} spp {spp:3d}: {row['seconds_per_iteration']:.3f} s/iteration "
               f"(16^3 {row['seconds_per_iteration_16']:.3f}, 64^3 {row['seconds_per_iteration_64']:.3f}), "
-              f"image MSE {row['final_image_mse']:.3g} (PSNR {row['final_psnr_db']:.1f} dB), "
+              f"image MSE {row['final_image_mse']:.3g} (PSNR {row['final_psnr_db']:.1f} dB; volpath's render of the "
+              f"fit {row['final_image_mse_volpath']:.3g}), "
               f"volume RMSE {row['volume_rmse']:.4f} (start {row['volume_rmse_start']:.4f})")
     search = [int(x) for x in args.prb_search.split(",") if x]
     ref = next((r for r in rows if r["integrator"] == "raycast"), None)
@@ -196,9 +206,12 @@ def main(argv=None) -> int:
                   scale=args.scale)
         row["integrator"] = f"prbvolpath@{spp}"
         rows.append(row)
-        reached = row["final_image_mse"] <= ref["final_image_mse"] and row["volume_rmse"] <= ref["volume_rmse"]
+        reached = row["volume_rmse"] <= ref["volume_rmse"] and (
+            row["final_image_mse"] <= ref["final_image_mse"] if args.judge == "own" else
+            row["final_image_mse_volpath"] <= ref["final_image_mse_volpath"])
         print(f"prbvolpath spp {spp:3d}: {row['seconds_per_iteration']:.3f} s/iteration, image MSE "
-              f"{row['final_image_mse']:.3g}, volume RMSE {row['volume_rmse']:.4f}: "
+              f"{row['final_image_mse']:.3g} (volpath's render of the fit: {row['final_image_mse_volpath']:.3g}), "
+              f"volume RMSE {row['volume_rmse']:.4f}: "
               f"{'reaches' if reached else 'does not reach'} raycast's errors; "
               f"{row['seconds_per_iteration'] / ref['seconds_per_iteration']:.1f}x raycast's time")
         if reached:

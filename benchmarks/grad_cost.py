@@ -29,7 +29,7 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--f", type=float, default=2.0)
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default="results-grad-cost.json")
     args = ap.parse_args(argv)
 
     import drjit as dr

@@ -37,19 +37,41 @@ def cases(res: int):
     out = []
     mni = rcq.scenes.path("mni.xml")
     for shading in ("none", "phong"):
-        scene = load_scene(mni, res=str(res), shading=shading)
-        out.append((f"mni post {shading}: TF colours+opacities", scene, fit.tf_keys(scene)))
-    scene = load_scene(mni, res=str(res), shading="none")
-    out.append(("mni post none: grid data", scene, [fit.find_key(mi.traverse(scene), "sigma_t.data")]))
-    scene = load_scene(rcq.scenes.path("absorb.xml"), res=str(res))
-    out.append(("absorb physical: grid data", scene, [fit.find_key(mi.traverse(scene), "sigma_t.data")]))
+        out.append((f"mni post {shading}: TF colours+opacities",
+                    lambda s=shading: load_scene(mni, res=str(res), shading=s), fit.tf_keys))
+    data = lambda scene: [fit.find_key(mi.traverse(scene), "sigma_t.data")]  # noqa: E731
+    out.append(("mni post none: grid data", lambda: load_scene(mni, res=str(res), shading="none"), data))
+    out.append(("absorb physical: grid data", lambda: load_scene(rcq.scenes.path("absorb.xml"), res=str(res)), data))
     return out
 
 
-def measure(scene, keys, repeats: int) -> dict:
+def measure(make, keys_of, repeats: int) -> dict:
+    """Forward, gradient, and the gradient with ``empty_space_skipping=false`` (a second copy of the scene:
+    what gradients cost before they kept skipping), alternated."""
+    fns = [_timers(make(), keys_of, skipping) for skipping in (True, False)]
+    forward, gradient = fns[0]
+    _, gradient_noskip = fns[1]
+    forward()
+    gradient()  # warm-up: trace and compile both
+    gradient_noskip()
+    fw, gr, gn = [], [], []
+    for _ in range(repeats):
+        for fn, out in ((forward, fw), (gradient, gr), (gradient_noskip, gn)):
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+    f, g, n = statistics.median(fw), statistics.median(gr), statistics.median(gn)
+    return {"forward_s": f, "gradient_s": g, "ratio": g / f, "gradient_noskip_s": n, "ratio_noskip": n / f,
+            "forward_all": fw, "gradient_all": gr, "gradient_noskip_all": gn}
+
+
+def _timers(scene, keys_of, skipping: bool):
     import drjit as dr
     import mitsuba as mi
 
+    if not skipping:
+        scene.integrator().renderer.set_options(empty_space_skipping=False)
+    keys = keys_of(scene)
     params = mi.traverse(scene)
     target = mi.TensorXf(np.zeros(np.array(mi.render(scene)).shape, np.float32))
 
@@ -72,18 +94,7 @@ def measure(scene, keys, repeats: int) -> dict:
         for k in keys:
             dr.set_grad(params[k], 0)
 
-    forward()
-    gradient()  # warm-up: trace and compile both
-    fw, gr = [], []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        forward()
-        fw.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        gradient()
-        gr.append(time.perf_counter() - t0)
-    f, g = statistics.median(fw), statistics.median(gr)
-    return {"forward_s": f, "gradient_s": g, "ratio": g / f, "forward_all": fw, "gradient_all": gr}
+    return forward, gradient
 
 
 def main(argv=None) -> int:
@@ -97,11 +108,12 @@ def main(argv=None) -> int:
 
     rcq.set_variant("llvm_ad_rgb")
     rows = []
-    for name, scene, keys in cases(args.res):
-        r = measure(scene, keys, args.repeats)
+    for name, make, keys_of in cases(args.res):
+        r = measure(make, keys_of, args.repeats)
         r["case"] = name
         rows.append(r)
-        print(f"{name:40s} forward {r['forward_s']:.3f} s, gradient {r['gradient_s']:.3f} s: {r['ratio']:.2f}x")
+        print(f"{name:40s} forward {r['forward_s']:.3f} s, gradient {r['gradient_s']:.3f} s: {r['ratio']:.2f}x; "
+              f"without skipping {r['gradient_noskip_s']:.3f} s: {r['ratio_noskip']:.2f}x", flush=True)
     with open(args.json, "w", encoding="utf-8") as fh:
         json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "args": vars(args),
                    "rows": rows}, fh, indent=1)
