@@ -11,7 +11,9 @@ with ``empty_space_skipping=false``.
 
 A skipped sample's contributions are exact zeros (rcq.march.skip's
 derivation), so one ray's gradient differs only by added zeros, which change
-no bit: asserted bit for bit on single rays. Physical mode by cells flushes
+no bit: asserted bit for bit on single rays (pre-classified TF gradients:
+to RTOL, their reduction over the classified grid's voxels runs on several
+threads). Physical mode by cells flushes
 a cell's shares when the ray leaves it; a cell of an empty block holds only
 zeros and flushes skip zero shares, so the jump changes no nonzero addition
 either. Over many rays the sums are the same terms in another order: Dr.Jit's
@@ -140,7 +142,12 @@ def test_kept_skipping_gives_the_gradient_without_skipping(case):
     assert np.abs(g_on - g_off).max() <= RTOL * np.abs(g_off).max(), np.abs(g_on - g_off).max()
     for seed in (1, 2, 3):  # one ray: its contributions are added in the same order, bit for bit
         one = [_gradient(_scene(integrator, light=light, tf=tf), key, sk, n=1, seed=seed)[0] for sk in (True, False)]
-        assert np.array_equal(*one), np.abs(one[0] - one[1]).max()
+        if integrator.get("order") == "pre" and key != DATA:
+            # pre-classified: the TF's gradient comes back from every voxel of the classified grid, reduced
+            # over the CPU's threads in the order they finish (seen once in five runs: a last-bit difference)
+            assert np.abs(one[0] - one[1]).max() <= RTOL * np.abs(one[1]).max()
+        else:
+            assert np.array_equal(*one), np.abs(one[0] - one[1]).max()
 
 
 def test_the_physical_replay_through_ad_skips_exactly_too():
