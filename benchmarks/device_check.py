@@ -305,6 +305,17 @@ def main(argv=None) -> int:
         out["checks"].append({"gradient": integ, "max_rel_vs_llvm": err, "passed": passed})
         print(f"{args.variant} gradient against llvm_ad_rgb, {integ}: max |difference| / max |g| {err:.2e} "
               f"{'ok' if passed else 'FAILED'}", flush=True)
+    # Gradients keep empty-space skipping where it is exact (rcq.march.skip.empty_blocks, "Gradients"): on the
+    # device too the gradient with skipping is the one without (the same terms; atomics add them in any order)
+    for integ in ({"order": "post"}, {"order": "pre"}):
+        on, _, _ = _gradient(args.variant, small, 32, empty_space_skipping=True, **integ)
+        off, _, _ = _gradient(args.variant, small, 32, empty_space_skipping=False, **integ)
+        err = float(abs(on - off).max() / abs(off).max())
+        passed = err < 1e-5
+        ok &= passed
+        out["checks"].append({"gradient_skipping": integ, "max_rel_vs_no_skipping": err, "passed": passed})
+        print(f"{args.variant} gradient with skipping against without, {integ}: max |difference| / max |g| "
+              f"{err:.2e} {'ok' if passed else 'FAILED'}", flush=True)
     gn, gres = (64, 128) if args.quick else (256, 512)
     _, t_fwd, t_grad = _gradient(args.variant, sphere_density(gn), gres)
     out["timings"].append({"gradient_grid": gn, "image": gres, "forward_s": t_fwd, "image_and_gradient_s": t_grad,
