@@ -138,12 +138,7 @@ def _walk_media(scene, table, o, d, maxt, active, start, k_max: int):
         si = scene.ray_intersect(ray, live)
         valid = si.is_valid()
         t_hit = dr.select(valid, t_acc + si.t, dr.inf)
-        entering = dr.dot(si.n, ray.d) < 0.0
-        # volpath's rule: crossing a medium transition, the ray's medium becomes the shape's interior
-        # (entering) or exterior (leaving); other surfaces leave it as it is
-        nxt = mi.Int32(current)
-        for ptr, inner, outer in table:
-            nxt = dr.select(valid & (si.shape == ptr), dr.select(entering, inner, outer), nxt)
+        nxt = next_medium(table, si, ray.d, current)
         past = (t_hit >= maxt) | ~valid
         ends = (current >= 0) & ((nxt != current) | past)
         t_end = dr.minimum(t_hit, maxt)
@@ -159,6 +154,20 @@ def _walk_media(scene, table, o, d, maxt, active, start, k_max: int):
         t_acc = dr.select(live, t_hit, t_acc)
         ray = dr.select(live, si.spawn_ray(ray.d), ray)
     return t_in, t_out, which, count
+
+
+def next_medium(table, si, d, current):
+    """The medium (an index into the walk's media, -1: none) after the hit ``si`` of rays of
+    direction ``d`` that were in ``current``, by volpath's rule: crossing a medium-transition
+    surface (a row ``(shape, interior, exterior)`` of :func:`transition_table`), the medium
+    becomes the shape's interior (entering, d . n < 0) or its exterior (leaving);
+    other surfaces, and no hit, leave it as it is."""
+    entering = dr.dot(si.n, d) < 0.0
+    valid = si.is_valid()
+    nxt = mi.Int32(current)
+    for ptr, inner, outer in table:
+        nxt = dr.select(valid & (si.shape == ptr), dr.select(entering, inner, outer), nxt)
+    return nxt
 
 
 def media_pieces(scene, media, o, d, maxt, active, start=-1, k_max: int | None = None):

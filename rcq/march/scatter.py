@@ -76,6 +76,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.march import segments
+from rcq.march.extent import next_medium
 from rcq.march.intervals import unit_box_interval
 from rcq.optics.phase import hg
 from rcq.volume.grid import Grid
@@ -263,10 +264,7 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max):
         si = scene.ray_intersect(ray, live)
         valid = si.is_valid()
         t_hit = dr.select(valid, t_acc + si.t, dr.inf)
-        entering = dr.dot(si.n, ray.d) < 0.0
-        nxt = mi.Int32(current)
-        for ptr, inner, outer in table:
-            nxt = dr.select(valid & (si.shape == ptr), dr.select(entering, inner, outer), nxt)
+        nxt = next_medium(table, si, ray.d, current)
         ends = live & (current >= 0) & ((nxt != current) | (t_hit >= t_max) | ~valid)
         t_end = dr.minimum(t_hit, t_max)
         for v, (lookup, a, b, box_in, box_out, sigma_scale, dt) in enumerate(frames):
