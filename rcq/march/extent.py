@@ -2,7 +2,7 @@ r"""Where the medium is along a ray, as Mitsuba's ``volpath`` finds it.
 
 In Mitsuba 3.9.1 a ``heterogeneous`` medium exists inside the shape that
 names it as ``interior`` (read in ``src/integrators/volpath.cpp`` and
-``src/python/python/ad/integrators/volpath.py``): the ray starts in the
+``src/python/python/ad/integrators/prbvolpath.py``): the ray starts in the
 sensor's medium, and at every surface it crosses the medium becomes the
 surface's interior (entering, :math:`d\cdot n < 0`) or exterior (leaving).
 Within it the medium is sampled only over its bounding box, the grid's
