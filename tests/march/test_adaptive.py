@@ -289,4 +289,6 @@ def test_gradients_replay_the_rays_own_step(rng):
         for h in (1e-5, 1e-6):
             fd = _fd(scene, kind, o, d, dL, h=h)
             errs.append(np.abs(g.reshape(fd.shape) - fd).max() / np.abs(fd).max())
+            if errs[-1] < TOL:
+                break  # the shorter step only where the first reference may straddle a kink
         assert min(errs) < TOL, (kind, errs)
