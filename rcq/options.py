@@ -160,7 +160,8 @@ OPTIONS: tuple[Option, ...] = (
            "image, in output units (1/255 = one 8-bit LSB): each ray's step is chosen from a bound on the "
            "quadrature error summed over the 8^3-voxel blocks it crosses (`rcq.march.adaptive`), between "
            "h/64 and h/`samples_per_voxel`; `order=\"post\"` with a `linear` or `window` TF, or physical "
-           "mode without scattering; refused with `pre`, `preintegrated`, `levoy` and opacity_correction=false",
+           "mode without scattering; refused with `pre`, `preintegrated`, `levoy`, opacity_correction=false, "
+           "and a gridvolume with `filter_type=\"nearest\"` or a `wrap_mode` other than `clamp`",
            lo=1e-6, hi=1.0, zero="uniform", affects=frozenset({"skip"})),
 )
 
