@@ -292,3 +292,18 @@ def test_gradients_replay_the_rays_own_step(rng):
             if errs[-1] < TOL:
                 break  # the shorter step only where the first reference may straddle a kink
         assert min(errs) < TOL, (kind, errs)
+
+
+@pytest.mark.parametrize("field, value", [("wrap", "repeat"), ("wrap", "mirror"), ("filter", "nearest")])
+def test_refused_on_reads_the_bound_does_not_model(field, value):
+    # The per-block bounds are taken from clamped trilinear reads: a wrapped border reads the
+    # opposite face's voxels, and nearest data jump at every cell face (no derivative bound).
+    from rcq.errors import SceneError
+
+    scene = load_scene(scene_path("iso.xml"), res="16")
+    grid = find_grid(scene)
+    opts = RaycastOptions(tf="window", tf_lo=0.2, tf_hi=0.5, error_target=LSB)
+    make_plan(grid, opts)  # clamp, trilinear: accepted
+    setattr(grid, field, value)
+    with pytest.raises(SceneError, match=f"error_target.*{value!r}"):
+        make_plan(grid, opts)
