@@ -170,7 +170,10 @@ def test_a_zero_scale_empties_the_image_but_not_the_scale_gradient():
     g, plan = _gradient(_scene({}, scale=0.0, tf=False), SCALE, True)
     g_off, _ = _gradient(_scene({}, scale=0.0, tf=False), SCALE, False)
     assert abs(g_off[0]) > 1e-3
-    assert np.array_equal(g, g_off)
+    # one scalar summed over every ray's samples: the lanes' shares are reduced in the order the
+    # threads finish, so the same terms agree to float rounding (RTOL, the module docstring), not bit
+    # for bit (seen: -50.84768677 against -50.84770966, 4.5e-7 relative)
+    assert np.abs(g - g_off).max() <= RTOL * np.abs(g_off).max()
     assert plan.skipper is not None and 0.0 < plan.skipper.fraction < 1.0  # the zero and negative octants
 
     def forward_rule(p):
