@@ -1,5 +1,8 @@
 """Exceptions of rcq. Each message names the parameter and what is allowed."""
 
+import json
+import os
+
 
 class RcqError(Exception):
     """Base class of every error rcq raises on purpose."""
@@ -15,3 +18,16 @@ class SceneError(RcqError, ValueError):
 
 class BackendError(RcqError, RuntimeError):
     """No usable Dr.Jit backend (libLLVM, CUDA) for the requested variant."""
+
+
+def read_json(path: str, what: str):
+    """The JSON value in the file ``path``; a missing file or invalid JSON raises an
+    :class:`OptionError` that starts with ``what`` (the parameter, e.g. ``"preset file"``)
+    and names the file."""
+    if not os.path.isfile(path):
+        raise OptionError(f"{what} {path!r} does not exist")
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except json.JSONDecodeError as exc:
+        raise OptionError(f"{what} {path!r} is not valid JSON: {exc}") from None

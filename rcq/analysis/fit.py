@@ -35,7 +35,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.errors import OptionError, SceneError
+from rcq.errors import OptionError, SceneError, read_json
 
 #: What ``rcq fit --fit`` accepts, and the traversed key (suffix) each names.
 TF_PARTS = {"color": "tf_points_color", "alpha": "tf_points_alpha"}
@@ -475,7 +475,6 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
     tf.json``), ``tf.png`` (start and fitted), ``loss.png``, ``before_N.png``,
     ``after_N.png``, ``target_N.png`` and ``fit.json``.
     """
-    import json
 
     from rcq.io import images as io
     from rcq.io.scene import load_scene_with
@@ -495,13 +494,7 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
         integ.set_options(**raycast_options)
     tf_keys(scene, parts)  # the scene can be fitted (raycast, linear TF), before anything is read
     if poses:
-        if not os.path.isfile(poses):
-            raise OptionError(f"fit: --poses file {poses!r} does not exist")
-        try:
-            with open(poses, encoding="utf-8") as fh:
-                pose_list = json.load(fh)
-        except json.JSONDecodeError as exc:
-            raise OptionError(f"fit: --poses file {poses!r} is not valid JSON: {exc}") from None
+        pose_list = read_json(poses, "fit: --poses file")
         if not isinstance(pose_list, list) or not pose_list:
             raise OptionError(f"fit: --poses file {poses!r} must hold a list of poses")
         sensors = sensors_from_poses(pose_list, scene.sensors()[0])

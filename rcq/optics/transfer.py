@@ -34,16 +34,14 @@ Text forms, used by the XML plugin and the CLI:
 
 from __future__ import annotations
 
-import json
 import math
-import os
 from dataclasses import dataclass, field
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.errors import OptionError
+from rcq.errors import OptionError, read_json
 
 
 def _check_unit(name: str, values) -> np.ndarray:
@@ -461,11 +459,4 @@ def from_json(obj: dict) -> TransferFunction:
 
 def load(path: str) -> TransferFunction:
     """Read a TF from a JSON file."""
-    if not os.path.isfile(path):
-        raise OptionError(f"transfer-function file 'tf' = {path!r} does not exist")
-    try:
-        with open(path, encoding="utf-8") as fh:
-            obj = json.load(fh)
-    except json.JSONDecodeError as exc:
-        raise OptionError(f"transfer-function file {path!r} is not valid JSON: {exc}") from None
-    return from_json(obj)
+    return from_json(read_json(path, "transfer-function file 'tf' ="))

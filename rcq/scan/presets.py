@@ -32,7 +32,7 @@ from importlib import resources
 
 import numpy as np
 
-from rcq.errors import OptionError
+from rcq.errors import OptionError, read_json
 from rcq.optics import transfer
 
 SHADING_KEYS = ("shading", "ambient", "diffuse", "specular", "shininess")
@@ -88,14 +88,7 @@ def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
         lo, hi = float(np.min(data)), float(np.max(data))
         name_or_path = "ct-bone" if -3100 <= lo <= -900 and hi <= 4000 else "mr-generic"
     if name_or_path.endswith(".json") or os.sep in name_or_path:
-        if not os.path.isfile(name_or_path):
-            raise OptionError(f"preset file {name_or_path!r} does not exist")
-        try:
-            with open(name_or_path, encoding="utf-8") as fh:
-                obj = json.load(fh)
-        except json.JSONDecodeError as exc:
-            raise OptionError(f"preset file {name_or_path!r} is not valid JSON: {exc}") from None
-        return from_json(obj, where=name_or_path)
+        return from_json(read_json(name_or_path, "preset file"), where=name_or_path)
     if name_or_path not in names():
         raise OptionError(f"'preset' must be one of {', '.join(names())} or a .json file (got {name_or_path!r})")
     path = resources.files(__name__.rsplit(".", 1)[0]).joinpath("presets", f"{name_or_path}.json")
