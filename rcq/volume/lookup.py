@@ -193,6 +193,20 @@ class ChannelLookup:
         return np.array(dr.gather(mi.Float, self.array, flat), dtype=np.float32).reshape(Z, Y, X)
 
 
+
+def corner_reader(fetch, terms):
+    """``at(i, j, k)``: ``fetch`` of the flat index ``terms[0][i] + terms[1][j] + terms[2][k]``
+    (per axis, offset -> that axis's index term), each corner traced once however often it is read."""
+    cache = {}
+
+    def at(ix, iy, iz):
+        key = (ix, iy, iz)
+        if key not in cache:
+            cache[key] = fetch(terms[0][ix] + terms[1][iy] + terms[2][iz])
+        return cache[key]
+
+    return at
+
 class DataLookup:
     """A (Z, Y, X) grid stored in ``data_format``, looked up at unit-cube points."""
 
@@ -331,15 +345,7 @@ class DataLookup:
         """``(at, w)`` for ``repeat`` and ``mirror``: ``at(i, j, k)`` reads the voxel at offsets (i, j, k)
         from the cell's corner, each axis's index wrapped; w the weights."""
         idx, w = wrapped_corners(p, self.res, self.strides, self.wrap, offsets)
-        cache = {}
-
-        def at(ix, iy, iz):
-            key = (ix, iy, iz)
-            if key not in cache:
-                cache[key] = self._fetch(idx[0][ix] + idx[1][iy] + idx[2][iz])
-            return cache[key]
-
-        return at, w
+        return corner_reader(self._fetch, idx), w
 
     def eval(self, p):
         """``[v]`` at unit-cube points p (a list, as ``Texture3f.eval`` returns)."""

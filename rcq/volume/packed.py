@@ -54,7 +54,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import OptionError
-from rcq.volume.lookup import PAD, DataLookup, _lerp, _stencil_gradient
+from rcq.volume.lookup import PAD, DataLookup, _lerp, _stencil_gradient, corner_reader
 
 #: edge of a brick, in voxels (a power of two)
 BRICK = 8
@@ -175,15 +175,7 @@ class PackedLookup(DataLookup):
             wa, X = self._coords(p, axis, offsets)
             w.append(wa)
             terms.append({o: self._term(x, axis) for o, x in X.items()})
-        cache = {}
-
-        def at(ix, iy, iz):
-            key = (ix, iy, iz)
-            if key not in cache:
-                cache[key] = self._fetch(terms[0][ix] + terms[1][iy] + terms[2][iz])
-            return cache[key]
-
-        return at, w
+        return corner_reader(self._fetch, terms), w
 
     def eval(self, p):
         """``[v]`` at unit-cube points p, equal to :meth:`DataLookup.eval` bit for bit."""
