@@ -546,7 +546,7 @@ class VolumeRenderer:
                 # physical absorption: the explicit adjoint, gathered per cell (Replay.by_cells), from the
                 # detached lookup (the same float32 values, padded the same way)
                 rows = self._grid.row_lookup()  # the replay indexes cells row by row (not rcq.volume.packed's bricks)
-                replay.by_cells(rows)
+                replay.by_cells(rows, packed=self.packed_cells)
                 plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
             if replay.cells is not None:
@@ -558,6 +558,9 @@ class VolumeRenderer:
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
     by_cells = True
+    #: the replay by cells' flush: True one packet of eight into a cell-major array, False eight scalar
+    #: scatter-adds, None the packet where it fits (:func:`rcq.march.adjoint.packed_fits`)
+    packed_cells = None
 
     def sample(self, scene, ray, active=True, sampler=None, plan=None):
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan)

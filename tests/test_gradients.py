@@ -490,3 +490,52 @@ def test_physical_replay_by_cells_equals_the_replay_through_ad(rng, integrator):
         out[cells] = _reverse(scene, KEYS["data"], o, d, dL)
     assert np.abs(out[True]).max() > 1e-3
     assert np.abs(out[True] - out[False]).max() < 1e-6 * np.abs(out[False]).max()
+
+
+@pytest.mark.parametrize("integrator", [{}, {"samples_per_voxel": 5.0, "termination": 0.5},
+                                        {"samples_per_voxel": 0.7, "empty_space_skipping": False}])
+@pytest.mark.parametrize("data_kind", ["random", "exact"])
+@pytest.mark.filterwarnings("ignore:the sigma_t grid holds negative values")
+def test_the_packed_flush_equals_the_scalar_flush_and_ad(rng, integrator, data_kind):
+    """The replay by cells' packet flush (eight shares in one cell-major packet, summed per voxel afterwards:
+    rcq.march.adjoint.corner_sums) against its scalar flush and against the replay through Dr.Jit's AD, on
+    hard data: exact grid values (0, 1, halves), zeros and negative values (d tau / d v = 0 where v <= 0),
+    a grid of 4x5x6 whose every voxel is a border voxel or next to one (the padding maps back to the
+    border), with termination and skipping on and off. The same terms per corner in another order: float32
+    rounding of sums of at most a few hundred products each, 1e-6 of the largest entry (as the by-cells
+    test above). Can fail: a packet that drops corner 7 (the last of the eight) is detected."""
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    data = None
+    if data_kind == "exact":
+        data = np.random.default_rng(5).choice(np.array([-0.5, 0.0, 0.0, 0.5, 1.0], np.float32), (4, 5, 6))
+    out = {}
+    for mode in ("packed", "scalar", "ad"):
+        scene, _ = _scene(np.random.default_rng(3), integrator, data=None if data is None else data.copy())
+        R = scene.integrator().renderer
+        R.by_cells = mode != "ad"
+        R.packed_cells = mode == "packed"
+        out[mode] = _reverse(scene, KEYS["data"], o, d, dL)
+    ref = np.abs(out["ad"]).max()
+    assert ref > 1e-3
+    assert np.abs(out["packed"] - out["ad"]).max() < 1e-6 * ref
+    assert np.abs(out["packed"] - out["scalar"]).max() < 1e-6 * ref
+
+
+def test_a_packet_that_drops_a_corner_is_detected(rng, monkeypatch):
+    """The can-fail of the test above: the packed flush with its last corner's share zeroed."""
+    import rcq.march.adjoint as A
+
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    out = {}
+    for mode in ("ad", "broken"):
+        scene, _ = _scene(np.random.default_rng(3), {})
+        R = scene.integrator().renderer
+        R.by_cells = mode != "ad"
+        R.packed_cells = True
+        if mode == "broken":
+            real = A._array_x
+            monkeypatch.setattr(A, "_array_x", lambda g, real=real: real(tuple(g[:7]) + (g[7] * 0.0,)))
+        out[mode] = _reverse(scene, KEYS["data"], o, d, dL)
+    assert np.abs(out["broken"] - out["ad"]).max() > 1e-2 * np.abs(out["ad"]).max()

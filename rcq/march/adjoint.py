@@ -62,6 +62,7 @@ in whole segments, a set of measure zero); see the README's "Gradients".
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import drjit as dr
@@ -114,7 +115,7 @@ class Replay:
         self.cells = None
         self._offsets = None
 
-    def by_cells(self, lookup) -> "Replay":
+    def by_cells(self, lookup, packed: bool | None = None) -> "Replay":
         r"""Physical mode without scattering, the grid's data the only parameter: the explicit adjoint.
 
         :math:`\tau_i = \max(v_i, 0)\,s\,\ell` with the trilinear value
@@ -126,9 +127,25 @@ class Replay:
         sample through Dr.Jit's AD. The sum is the same, in another order.
         ``lookup``: the grid's detached :class:`~rcq.volume.lookup.DataLookup`;
         :attr:`cells` receives the padded grid's gradient (its padding maps back
-        to the border voxels through the attached lookup's gather)."""
-        self.cells = dr.zeros(mi.Float, dr.width(lookup.array))
+        to the border voxels through the attached lookup's gather).
+
+        ``packed`` (None: where :func:`packed_fits`): a flush writes the eight
+        shares as one packet into a cell-major array (cell c's corner k at
+        ``8 c + k``, :func:`corner_sums` adds them up per voxel afterwards)
+        instead of eight scalar scatter-adds; on the LLVM backend in Dr.Jit's
+        ``Expand`` mode (a copy per thread, plain vector adds, no atomics).
+        Where a ray changes cells at about every second sample (f = 2; measured
+        0.58 flushes per sample on the absorb scene) the eight masked scalar
+        scatters cost more than the rest of the replay (BENCHMARKS.md, "Cheaper
+        data gradients"). The same terms are added per corner, in another order."""
+        n = dr.width(lookup.array)
+        self.cells = dr.zeros(mi.Float, n)
         self._offsets = lookup.corner_offsets()
+        self._packed = None
+        if packed is None:
+            packed = packed_fits(n)
+        if packed:
+            self._packed = dr.zeros(mi.Float, 8 * n)
         return self
 
     # -- the loop state's wrapping (by cells only) ------------------------------
@@ -142,6 +159,8 @@ class Replay:
         if self.cells is None:
             return state
         self._flush(state.base, state.g, state.base != NO_CELL)
+        if self._packed is not None:
+            self.cells = corner_sums(self._packed, self._offsets, dr.width(self.cells))
         return state.inner
 
     def compositor(self, comp):
@@ -151,6 +170,9 @@ class Replay:
     reduce_mode = dr.ReduceMode.Auto
 
     def _flush(self, base, g, active):
+        if self._packed is not None:
+            dr.scatter_reduce(dr.ReduceOp.Add, self._packed, _array_x(g), base, active, mode=_packet_mode())
+            return
         for off, gk in zip(self._offsets, g, strict=True):
             dr.scatter_reduce(dr.ReduceOp.Add, self.cells, gk, base + off, active & (gk != 0.0),
                               mode=self.reduce_mode)
@@ -204,3 +226,40 @@ class Replay:
             return new
 
         return step
+
+
+#: the most memory (bytes) the packed corner array of :meth:`Replay.by_cells` may take, with the LLVM
+#: backend's copy per thread; a larger grid flushes by eight scalar scatter-adds instead
+PACKED_BUDGET = 256 * 2**20
+
+
+def _llvm() -> bool:
+    return dr.backend_v(mi.Float) == dr.JitBackend.LLVM
+
+
+def packed_fits(n: int) -> bool:
+    """Whether the packed corner array of an ``n``-voxel padded grid (8 floats per cell, one copy per
+    CPU thread on LLVM) fits :data:`PACKED_BUDGET`."""
+    copies = max(dr.thread_count(), 1) if _llvm() else 1
+    return 32 * n * copies <= PACKED_BUDGET
+
+
+def _packet_mode():
+    """LLVM: ``Expand`` (Dr.Jit writes packets only to per-thread copies there); elsewhere ``Auto``."""
+    return dr.ReduceMode.Expand if _llvm() else dr.ReduceMode.Auto
+
+
+def _array_x(values):
+    """The dynamic array of Dr.Jit arrays (``ArrayXf`` of the variant's backend) that scatters as one packet."""
+    return sys.modules[type(values[0]).__module__].ArrayXf(*values)
+
+
+def corner_sums(packed, offsets, n: int):
+    """Per voxel v of the padded grid, the sum over the corners k of the packed shares of the cell whose
+    corner k it is: ``packed[8 (v - offsets[k]) + k]`` where ``v >= offsets[k]`` (cell bases are never
+    negative)."""
+    idx = dr.arange(mi.UInt32, n)
+    total = mi.Float(0.0)
+    for k, off in enumerate(offsets):
+        total += dr.gather(mi.Float, packed, (idx - off) * 8 + k, idx >= off)
+    return total
