@@ -28,6 +28,7 @@ from rcq.volume.lookup import corner_weights  # noqa: E402
 
 res = int(sys.argv[1]) if len(sys.argv) > 1 else 256
 case = sys.argv[2] if len(sys.argv) > 2 else "absorb"
+ROUNDS = int(sys.argv[4]) if len(sys.argv) > 4 else 7
 variants = (sys.argv[3] if len(sys.argv) > 3 else "scalar,packed,noflush,persample,nograd,ad").split(",")
 if case == "absorb":
     scene = load_scene(rcq.scenes.path("absorb.xml"), res=str(res))
@@ -99,10 +100,14 @@ def gradient():
 
 
 def setup(v):
-    """``scalar``: the replay by cells with eight scalar scatters per flush; ``packed``: one packet."""
+    """``scalar``: the replay by cells with eight scalar scatters per flush; ``packed``: one packet;
+    ``old``: scalar flush and the padding's adjoint through Dr.Jit's AD (main before this branch);
+    ``new``: the defaults (packed where it fits, the explicit fold); ``nofold``: the defaults but the
+    padding's adjoint through AD."""
     R.VolumeRenderer.by_cells = v != "ad"
-    R.VolumeRenderer.packed_cells = v == "packed" if v in ("packed", "scalar") else False
-    A.Replay.stepper = orig_stepper if v in ("scalar", "ad", "packed") else patched(v)
+    R.VolumeRenderer.packed_cells = {"packed": True, "scalar": False, "old": False}.get(v)
+    R.VolumeRenderer.explicit_fold = v not in ("old", "nofold")
+    A.Replay.stepper = orig_stepper if v in ("scalar", "ad", "packed", "old", "new", "nofold") else patched(v)
 
 
 if "count" in variants:
@@ -118,7 +123,7 @@ F = []
 for v in variants:
     setup(v)
     gradient()
-for _ in range(5):
+for _ in range(ROUNDS):
     t0 = time.perf_counter()
     forward()
     F.append(time.perf_counter() - t0)
@@ -126,7 +131,8 @@ for _ in range(5):
         setup(v)
         T[v].append(gradient())
 f = statistics.median(F)
-print(case, res, f"forward {f * 1e3:.1f} ms")
+print(case, res, f"forward {f * 1e3:.1f} ms (min {min(F) * 1e3:.1f})")
 for v in variants:
     m = statistics.median(T[v])
-    print(f"  {v:10s} backward {m * 1e3:6.1f} ms  ({m / f:.2f} x forward)")
+    print(f"  {v:10s} backward {m * 1e3:6.1f} ms  ({m / f:.2f} x forward; min {min(T[v]) * 1e3:.1f} ms, "
+          f"{min(T[v]) / min(F):.2f} x the fastest forward)")

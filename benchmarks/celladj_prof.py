@@ -1,6 +1,6 @@
 """The lead's profile of a gradient (forward, mi.render(params), backward and its primal and replay), kept
 as it was given (issue 17, celladj): ``python benchmarks/celladj_prof.py 256 data|absorb|tf|tfphong``.
-``RMODE=Local|Expand``: the scatters' ReduceMode."""
+``RMODE=Local|Expand``: the scatters' ReduceMode; ``CELLADJ_OLD=1``: the gradient as main had it."""
 # ruff: noqa: E402
 import os
 import statistics
@@ -29,6 +29,8 @@ import rcq.scenes
 from rcq.analysis import fit
 from rcq.io.scene import load_scene
 
+if os.environ.get("CELLADJ_OLD"):  # main's gradient before the celladj branch: scalar flush, AD padding adjoint
+    R.VolumeRenderer.packed_cells, R.VolumeRenderer.explicit_fold = False, False
 res = int(sys.argv[1]) if len(sys.argv) > 1 else 256
 case = sys.argv[2] if len(sys.argv) > 2 else "tf"
 if case == "absorb":

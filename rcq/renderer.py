@@ -44,7 +44,7 @@ from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier
 from rcq.volume.grid import Grid, find_grids, volume_shapes
-from rcq.volume.lookup import DataLookup
+from rcq.volume.lookup import DataLookup, fold_padding
 from rcq.volume.preintegrate import make_table
 
 
@@ -425,7 +425,7 @@ class VolumeRenderer:
                     out[key] = value
         return out
 
-    def gradient_plan(self, scene, inputs: dict | None = None) -> MarchPlan:
+    def gradient_plan(self, scene, inputs: dict | None = None, padded_leaf: bool = False) -> MarchPlan:
         """The march's pieces with the parameters in ``inputs`` (default: :meth:`gradient_inputs`)
         attached: the lookup gathers from the scene's own tensor, the medium's
         scale, the TF's colours and opacities and the Phong coefficients are
@@ -434,7 +434,12 @@ class VolumeRenderer:
         where the asked parameters have no derivative either (the rule per
         parameter kind: :func:`rcq.march.skip.empty_blocks`, "Gradients"), so
         the gradient is the one without skipping. Raises OptionError, naming
-        the option to change, where a gradient cannot be had."""
+        the option to change, where a gradient cannot be had.
+
+        ``padded_leaf`` (reverse mode): the lookup's padded array is a leaf of its own (the same values,
+        its ``leaf_of`` the scene's tensor): the padded gradient gathers there and
+        :meth:`backward` takes it to the tensor by :func:`rcq.volume.lookup.fold_padding` instead of
+        Dr.Jit's adjoint of the padding gather (a scatter-add)."""
         inputs = self.gradient_inputs(scene) if inputs is None else inputs
         opts = self.options
         _check_differentiable(opts, inputs)
@@ -450,6 +455,10 @@ class VolumeRenderer:
             lookup = grid.lookup
             if "sigma_t.data" in inputs:
                 lookup = DataLookup.attached(inputs["sigma_t.data"].array, grid.resolution, grid.wrap, grid.filter)
+                if padded_leaf:
+                    lookup.array = dr.detach(lookup.array)
+                    dr.enable_grad(lookup.array)
+                    lookup.leaf_of = inputs["sigma_t.data"].array
             scale_ad = None
             if "scale" in inputs:
                 scale_ad = mi.Float(inputs["scale"])
@@ -518,7 +527,7 @@ class VolumeRenderer:
         (:mod:`rcq.march.adjoint`) walks the same segments with the same
         ``sampler`` state (a clone serves the primal) and back-propagates.
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
-        plan = self.gradient_plan(scene) if plan is None else plan
+        plan = self.gradient_plan(scene, padded_leaf=self.explicit_fold) if plan is None else plan
         keep = {}
         with dr.suspend_grad():
             C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone(),
@@ -545,22 +554,39 @@ class VolumeRenderer:
                     and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
                 # physical absorption: the explicit adjoint, gathered per cell (Replay.by_cells), from the
                 # detached lookup (the same float32 values, padded the same way)
-                rows = self._grid.row_lookup()  # the replay indexes cells row by row (not rcq.volume.packed's bricks)
-                replay.by_cells(rows, packed=self.packed_cells)
+                # the replay indexes cells row by row (not rcq.volume.packed's bricks): the attached lookup's
+                # padded array, detached (the same float32 values, already on the device)
+                rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
+                # about f samples per voxel along the box's longest side per ray (packed_pays' estimate)
+                rays = max(dr.width(ray.o), dr.width(ray.d))
+                samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
+                replay.by_cells(rows, packed=self.packed_cells, samples=samples)
                 plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
-            if replay.cells is not None:
-                dr.eval(replay.cells)
-                with dr.resume_grad():  # the padded grid's gradient to the scene's tensor (the gather's adjoint)
-                    dr.backward_from(dr.sum(attached.array * replay.cells),
-                                     flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+            tensor = getattr(attached, "leaf_of", None)
+            padded = replay.cells
+            if padded is None and tensor is not None:
+                with dr.resume_grad():
+                    padded = dr.grad(attached.array)  # what the replay's AD gathered on the padded leaf
+            if padded is not None:
+                dr.eval(padded)
+                with dr.resume_grad():  # the padded grid's gradient to the scene's tensor
+                    if tensor is not None:  # the padding's adjoint, explicitly
+                        dr.backward_from(tensor * fold_padding(padded, plan.grid.resolution),
+                                         flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+                    else:  # through the attached lookup's padding gather
+                        dr.backward_from(dr.sum(attached.array * padded),
+                                         flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             dr.eval()
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
     by_cells = True
     #: the replay by cells' flush: True one packet of eight into a cell-major array, False eight scalar
-    #: scatter-adds, None the packet where it fits (:func:`rcq.march.adjoint.packed_fits`)
+    #: scatter-adds, None the packet where it pays (:func:`rcq.march.adjoint.packed_pays`)
     packed_cells = None
+    #: reverse mode takes the padded grid's gradient to the scene's tensor by
+    #: :func:`rcq.volume.lookup.fold_padding` (False: Dr.Jit's adjoint of the padding gather)
+    explicit_fold = True
 
     def sample(self, scene, ray, active=True, sampler=None, plan=None):
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan)

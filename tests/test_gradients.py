@@ -539,3 +539,24 @@ def test_a_packet_that_drops_a_corner_is_detected(rng, monkeypatch):
             monkeypatch.setattr(A, "_array_x", lambda g, real=real: real(tuple(g[:7]) + (g[7] * 0.0,)))
         out[mode] = _reverse(scene, KEYS["data"], o, d, dL)
     assert np.abs(out["broken"] - out["ad"]).max() > 1e-2 * np.abs(out["ad"]).max()
+
+
+@pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
+def test_the_explicit_fold_equals_the_padding_gathers_adjoint(rng, case):
+    """Reverse mode takes the padded grid's gradient to the scene's tensor by rcq.volume.lookup.fold_padding
+    (VolumeRenderer.explicit_fold) or through Dr.Jit's adjoint of the attached lookup's padding gather: on a
+    4x5x6 grid (every voxel a border voxel or next to one, so the padding carries much of the gradient) the
+    same terms per voxel in another order, at most 343 per voxel: 1e-6 of the largest entry (float32
+    rounding of such sums, tests/test_fold_padding.py)."""
+    integrator, light, kinds = case
+    if "data" not in kinds:
+        pytest.skip("no data gradient")
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    out = {}
+    for explicit in (True, False):
+        scene, _ = _scene(np.random.default_rng(3), integrator, light=light)
+        scene.integrator().renderer.explicit_fold = explicit
+        out[explicit] = _reverse(scene, KEYS["data"], o, d, dL)
+    assert np.abs(out[False]).max() > 1e-3
+    assert np.abs(out[True] - out[False]).max() <= 1e-6 * np.abs(out[False]).max()

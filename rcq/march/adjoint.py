@@ -115,7 +115,7 @@ class Replay:
         self.cells = None
         self._offsets = None
 
-    def by_cells(self, lookup, packed: bool | None = None) -> "Replay":
+    def by_cells(self, lookup, packed: bool | None = None, samples: float = 0.0) -> "Replay":
         r"""Physical mode without scattering, the grid's data the only parameter: the explicit adjoint.
 
         :math:`\tau_i = \max(v_i, 0)\,s\,\ell` with the trilinear value
@@ -129,7 +129,7 @@ class Replay:
         :attr:`cells` receives the padded grid's gradient (its padding maps back
         to the border voxels through the attached lookup's gather).
 
-        ``packed`` (None: where :func:`packed_fits`): a flush writes the eight
+        ``packed`` (None: where :func:`packed_pays` for about ``samples`` samples in all): a flush writes the eight
         shares as one packet into a cell-major array (cell c's corner k at
         ``8 c + k``, :func:`corner_sums` adds them up per voxel afterwards)
         instead of eight scalar scatter-adds; on the LLVM backend in Dr.Jit's
@@ -143,7 +143,7 @@ class Replay:
         self._offsets = lookup.corner_offsets()
         self._packed = None
         if packed is None:
-            packed = packed_fits(n)
+            packed = packed_pays(n, samples)
         if packed:
             self._packed = dr.zeros(mi.Float, 8 * n)
         return self
@@ -232,16 +232,49 @@ class Replay:
 #: backend's copy per thread; a larger grid flushes by eight scalar scatter-adds instead
 PACKED_BUDGET = 256 * 2**20
 
+#: samples per float of the expanded packed array above which the packet flush pays for the array's
+#: clearing and reduction: measured (BENCHMARKS.md, "Cheaper data gradients"), a sample costs about 3 ns
+#: less with the packet flush (0.58 flushes per sample, 7.9 against 2.7 ns each), a float of the
+#: expanded array about 0.16 ns to clear and reduce: 0.16 / 3 = 1 / 19; rounded to 1 / 16
+PACKED_SAMPLES_PER_FLOAT = 1.0 / 16.0
+
 
 def _llvm() -> bool:
     return dr.backend_v(mi.Float) == dr.JitBackend.LLVM
 
 
-def packed_fits(n: int) -> bool:
+_EXPAND_COPIES: dict = {}
+
+
+def expand_copies() -> int:
+    """How many copies of a target Dr.Jit's ``Expand`` mode makes (LLVM; 1 elsewhere): its thread pool's
+    size, which ``dr.thread_count()`` does not report (8 were seen in a 2-core container where it says 2).
+    Read once from the clearing kernel of a 16-element Expand scatter (Dr.Jit's kernel history, only when
+    the caller is not recording one; else ``dr.thread_count()``)."""
+    if not _llvm():
+        return 1
+    if "n" not in _EXPAND_COPIES:
+        if dr.flag(dr.JitFlag.KernelHistory):
+            return max(dr.thread_count(), 1)
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        try:
+            t = dr.zeros(mi.Float, 16)
+            dr.scatter_reduce(dr.ReduceOp.Add, t, mi.Float(1.0), dr.arange(mi.UInt32, 16), mode=dr.ReduceMode.Expand)
+            dr.eval(t)
+            sizes = [k["size"] for k in dr.kernel_history() if k.get("type") == dr.KernelType.Memset]
+        finally:
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+        _EXPAND_COPIES["n"] = max(max(sizes, default=0) // 16, 1)
+    return _EXPAND_COPIES["n"]
+
+
+def packed_pays(n: int, samples: float) -> bool:
     """Whether the packed corner array of an ``n``-voxel padded grid (8 floats per cell, one copy per
-    CPU thread on LLVM) fits :data:`PACKED_BUDGET`."""
-    copies = max(dr.thread_count(), 1) if _llvm() else 1
-    return 32 * n * copies <= PACKED_BUDGET
+    :func:`expand_copies`) fits :data:`PACKED_BUDGET` and about ``samples`` replayed samples pay for it
+    (:data:`PACKED_SAMPLES_PER_FLOAT`). The 5 views at 64^2 of the density tomography (64^3) do not: the
+    array's clearing cost more than the scatters it saved there (measured)."""
+    floats = 8 * n * expand_copies()
+    return 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
 
 
 def _packet_mode():

@@ -207,6 +207,79 @@ def corner_reader(fetch, terms):
 
     return at
 
+_PADDING_INDEX: dict = {}
+
+
+def padding_index(res):
+    """``mi.UInt32``: per element of the padded grid of ``res`` = (X, Y, Z), the flat (Z, Y, X) index of the
+    voxel it copies (an edge padding by PAD), built on the host from indices; the last one kept (a fit
+    builds the attached lookup of the same grid size at every step)."""
+    key = (tuple(int(n) for n in res), mi.variant())
+    if key not in _PADDING_INDEX:
+        X, Y, Z = key[0]
+        _PADDING_INDEX.clear()
+        index = np.pad(np.arange(X * Y * Z, dtype=np.uint32).reshape(Z, Y, X), PAD, mode="edge").ravel()
+        _PADDING_INDEX[key] = mi.UInt32(index)
+    return _PADDING_INDEX[key]
+
+
+def fold_padding(padded, res):
+    r"""The adjoint of the edge padding: per voxel of the (Z, Y, X) grid of ``res`` = (X, Y, Z), the sum of
+    the elements of ``padded`` (``mi.Float``, the padded grid flat) that copy it (:func:`padding_index`).
+
+    Along one axis of length N, padded element p copies voxel :math:`\mathrm{clip}(p - PAD, 0, N - 1)`:
+    voxel i is copied by element i + PAD, and voxel 0 also by elements 0 .. PAD - 1, voxel N - 1 by
+    N + PAD .. N + 2 PAD - 1 (N = 1: one voxel, all 2 PAD + 1). The padding is a product of the three
+    axes' maps, so its adjoint is one pass per axis (x, then y, then z), each a plain gather of the
+    interior element for every output and, for the two border planes only, the sum of their PAD padding
+    elements scatter-added on top (one per output element, the two planes the same one when N = 1).
+    Dr.Jit's adjoint of the padding gather is instead a scatter-add of every padded element (atomic
+    above a million elements on the CPU): on the MNI grid (197 x 233 x 189) 39 ms against 16 ms
+    (BENCHMARKS.md, "Cheaper data gradients")."""
+    X, Y, Z = (int(n) for n in res)
+    dims = [X + 2 * PAD, Y + 2 * PAD, Z + 2 * PAD]
+    cur = padded
+    for axis, n in enumerate((X, Y, Z)):
+        out_dims = list(dims)
+        out_dims[axis] = n
+        strides_in = (1, dims[0], dims[0] * dims[1])
+        size = out_dims[0] * out_dims[1] * out_dims[2]
+        idx = dr.arange(mi.UInt32, size)
+        coords = [idx % out_dims[0], (idx // out_dims[0]) % out_dims[1], idx // (out_dims[0] * out_dims[1])]
+        coords[axis] = coords[axis] + PAD
+        total = dr.gather(mi.Float, cur, coords[0] + coords[1] * strides_in[1] + coords[2] * strides_in[2])
+        # the two border planes: their padding
+        other = [a for a in range(3) if a != axis]
+        m = out_dims[other[0]] * out_dims[other[1]]
+        j = dr.arange(mi.UInt32, 2 * m)
+        far = j >= m
+        j = dr.select(far, j - m, j)
+        c = [None, None, None]
+        c[other[0]], c[other[1]] = j % out_dims[other[0]], j // out_dims[other[0]]
+        c[axis] = dr.select(far, mi.UInt32(n - 1), mi.UInt32(0))
+        out_idx = c[0] + c[1] * out_dims[0] + c[2] * (out_dims[0] * out_dims[1])
+        # padded elements of the near border: 0 .. PAD - 1; of the far one: n + PAD .. n + 2 PAD - 1
+        c[axis] = dr.select(far, mi.UInt32(n + PAD), mi.UInt32(0))
+        src = c[0] * strides_in[0] + c[1] * strides_in[1] + c[2] * strides_in[2]
+        extra = mi.Float(0.0)
+        for a in range(PAD):
+            extra += dr.gather(mi.Float, cur, src + a * strides_in[axis])
+        dr.eval(total)
+        dr.scatter_reduce(dr.ReduceOp.Add, total, extra, out_idx)
+        cur, dims = total, out_dims
+    return cur
+
+
+def fold_padding_ref(padded: np.ndarray, res) -> np.ndarray:
+    """float64 NumPy twin of :func:`fold_padding`: every padded element added to the voxel that NumPy's
+    own edge padding of the indices says it copies (flat, (Z, Y, X) order)."""
+    X, Y, Z = (int(n) for n in res)
+    index = np.pad(np.arange(X * Y * Z).reshape(Z, Y, X), PAD, mode="edge").ravel()
+    out = np.zeros(X * Y * Z)
+    np.add.at(out, index, np.asarray(padded, np.float64).ravel())
+    return out
+
+
 class DataLookup:
     """A (Z, Y, X) grid stored in ``data_format``, looked up at unit-cube points."""
 
@@ -283,14 +356,21 @@ class DataLookup:
         if wrap not in WRAPS:
             raise OptionError(f"wrap mode must be one of {', '.join(WRAPS)} (got {wrap!r})")
         X, Y, Z = (int(n) for n in res)
-        index = np.pad(np.arange(X * Y * Z, dtype=np.uint32).reshape(Z, Y, X), PAD, mode="edge").ravel()
         self = cls.__new__(cls)
         self.wrap, self.format, self.res = wrap, "float32", (X, Y, Z)
         self.filter = filter
         self.lo, self.step = 0.0, 1.0
-        self.array = dr.gather(mi.Float, array, mi.UInt32(index))
+        self.array = dr.gather(mi.Float, array, padding_index(self.res))
         self.strides = padded_strides(self.res)
         return self
+
+    def detached(self) -> "DataLookup":
+        """This lookup with its array detached from the AD graph (the same values; an attached lookup's
+        padded array is not gathered again)."""
+        out = object.__new__(type(self))
+        out.__dict__.update(self.__dict__)
+        out.array = dr.detach(self.array)
+        return out
 
     @property
     def _dtype(self):
