@@ -102,12 +102,12 @@ def gradient():
 def setup(v):
     """``scalar``: the replay by cells with eight scalar scatters per flush; ``packed``: one packet;
     ``old``: scalar flush and the padding's adjoint through Dr.Jit's AD (main before this branch);
-    ``new``: the defaults (packed where it fits, the explicit fold); ``nofold``: the defaults but the
-    padding's adjoint through AD."""
+    ``new``: the defaults (the packet where it pays, the padding's adjoint through AD); ``fold``: the
+    defaults with the explicit fold (VolumeRenderer.explicit_fold)."""
     R.VolumeRenderer.by_cells = v != "ad"
     R.VolumeRenderer.packed_cells = {"packed": True, "scalar": False, "old": False}.get(v)
-    R.VolumeRenderer.explicit_fold = v not in ("old", "nofold")
-    A.Replay.stepper = orig_stepper if v in ("scalar", "ad", "packed", "old", "new", "nofold") else patched(v)
+    R.VolumeRenderer.explicit_fold = v == "fold"
+    A.Replay.stepper = orig_stepper if v in ("scalar", "ad", "packed", "old", "new", "fold") else patched(v)
 
 
 if "count" in variants:

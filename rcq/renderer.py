@@ -585,8 +585,11 @@ class VolumeRenderer:
     #: scatter-adds, None the packet where it pays (:func:`rcq.march.adjoint.packed_pays`)
     packed_cells = None
     #: reverse mode takes the padded grid's gradient to the scene's tensor by
-    #: :func:`rcq.volume.lookup.fold_padding` (False: Dr.Jit's adjoint of the padding gather)
-    explicit_fold = True
+    #: :func:`rcq.volume.lookup.fold_padding` (a leaf of its own for the padded array); False (the default):
+    #: Dr.Jit's adjoint of the padding gather, measured 5 ms faster end to end on the 256^2 MNI data
+    #: gradient (81.8 against 76.8 ms, alternated; BENCHMARKS.md, "Cheaper data gradients") although the
+    #: fold alone takes 16 ms against the gather adjoint's 39 ms
+    explicit_fold = False
 
     def sample(self, scene, ray, active=True, sampler=None, plan=None):
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan)
