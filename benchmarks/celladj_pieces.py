@@ -103,11 +103,14 @@ def setup(v):
     """``scalar``: the replay by cells with eight scalar scatters per flush; ``packed``: one packet;
     ``old``: scalar flush and the padding's adjoint through Dr.Jit's AD (main before this branch);
     ``new``: the defaults (the packet where it pays, the padding's adjoint through AD); ``fold``: the
-    defaults with the explicit fold (VolumeRenderer.explicit_fold)."""
+    defaults with the explicit fold (VolumeRenderer.explicit_fold); ``gradprimal``: the defaults with the
+    primal by the gradient plan (VolumeRenderer.forward_primal off)."""
     R.VolumeRenderer.by_cells = v != "ad"
     R.VolumeRenderer.packed_cells = {"packed": True, "scalar": False, "old": False}.get(v)
     R.VolumeRenderer.explicit_fold = v == "fold"
-    A.Replay.stepper = orig_stepper if v in ("scalar", "ad", "packed", "old", "new", "fold") else patched(v)
+    R.VolumeRenderer.forward_primal = v not in ("old", "gradprimal")
+    plain = ("scalar", "ad", "packed", "old", "new", "fold", "gradprimal")
+    A.Replay.stepper = orig_stepper if v in plain else patched(v)
 
 
 if "count" in variants:

@@ -527,11 +527,14 @@ class VolumeRenderer:
         (:mod:`rcq.march.adjoint`) walks the same segments with the same
         ``sampler`` state (a clone serves the primal) and back-propagates.
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
-        plan = self.gradient_plan(scene, padded_leaf=self.explicit_fold) if plan is None else plan
+        primal = None
+        if plan is None:
+            plan = self.gradient_plan(scene, padded_leaf=self.explicit_fold)
+            primal = self._forward_primal(scene)
         keep = {}
         with dr.suspend_grad():
             C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone(),
-                                        plan=plan, keep=keep)
+                                        plan=plan if primal is None else primal, keep=keep)
             acc = keep["acc"]
             # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T)
             n = max(dr.width(ray.o), dr.width(ray.d), dr.width(dL))  # an orthographic camera's d is one value
@@ -578,6 +581,23 @@ class VolumeRenderer:
                         dr.backward_from(dr.sum(attached.array * padded),
                                          flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             dr.eval()
+
+    def _forward_primal(self, scene):
+        """The forward render's own plan for the gradient's primal march, where it composites the same
+        bits as the gradient plan (the replay's compensated sums need the primal's bits): TF mode,
+        post-classified, no gradient stencil (no shading, a TF of the value alone), the grid's data the
+        only parameter (the TF evaluated as the forward evaluates it; the forward's skipping rule is the
+        gradient's in TF mode, rcq.march.skip "Gradients"). Its lookup is the bricked one, read one sample
+        ahead (equal values bit for bit, rcq.volume.packed). None elsewhere, or with
+        :attr:`forward_primal` off."""
+        opts = self.options
+        if not (self.forward_primal and opts.tf is not None and opts.order == "post" and not opts.needs_gradient
+                and set(self.gradient_inputs(scene)) == {"sigma_t.data"}):
+            return None
+        return self.plan(scene)
+
+    #: the gradient's primal march by the forward's plan where it gives the same bits (:meth:`_forward_primal`)
+    forward_primal = True
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
     by_cells = True

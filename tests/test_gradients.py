@@ -560,3 +560,30 @@ def test_the_explicit_fold_equals_the_padding_gathers_adjoint(rng, case):
         out[explicit] = _reverse(scene, KEYS["data"], o, d, dL)
     assert np.abs(out[False]).max() > 1e-3
     assert np.abs(out[True] - out[False]).max() <= 1e-6 * np.abs(out[False]).max()
+
+
+@pytest.mark.parametrize("integrator", [
+    {"tf": "linear", "tf_points": PTS},
+    {"tf": "linear", "tf_points": PTS, "termination": 0.3, "samples_per_voxel": 3.0},
+    {"tf": "linear", "tf_points": PTS, "samples_per_voxel": 0.7, "jitter": True},
+])
+def test_the_forward_plans_primal_gives_the_same_gradient(rng, integrator):
+    """The data gradient in TF mode with the primal marched by the forward's own plan (bricked lookup, read
+    ahead: VolumeRenderer.forward_primal) or by the gradient plan: the primal's compensated state is the
+    same bits (equal values, same arithmetic), so the gradients are equal bit for bit; the forward plan is
+    asserted to have been used (the can-fail: a primal whose final state differs shows in the colour
+    still to come, tests above)."""
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    out, used = {}, {}
+    for fwd in (True, False):
+        scene, _ = _scene(np.random.default_rng(3), integrator)
+        R = scene.integrator().renderer
+        R.forward_primal = fwd
+        out[fwd] = _reverse(scene, KEYS["data"], o, d, dL)
+        used[fwd] = R._forward_primal(scene) is not None
+        if fwd:
+            assert type(R._forward_primal(scene).grid.lookup).__name__ == "PackedLookup"
+    assert used == {True: True, False: False}
+    assert np.abs(out[False]).max() > 1e-3
+    assert np.array_equal(out[True], out[False]), np.abs(out[True] - out[False]).max()
