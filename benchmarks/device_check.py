@@ -14,7 +14,8 @@
    (a cube shadowing a sphere: the shadow walk through several volumes, one
    piece loop per volume inside the walk's loop).
 2. Gradients: reverse mode (the adjoint replay) on a small scene must match
-   the CPU's to 1e-4 of the largest entry (post, pre Goss); the cost of
+   the CPU's to 1e-4 of the largest entry (post, pre Goss; physical absorption by cells with the packet
+   and the scalar flush against the CPU's replay through AD); the cost of
    image + gradient against a forward render (256^3 at 512^2).
 3. Speed: the issue's GPU benchmark, 1024x1024 of a 512^3 grid (the sphere
    density), post-classified, f = 2, unshaded and shaded; frames per second
@@ -197,6 +198,33 @@ def _gradient(variant: str, data, res: int, **integ):
     return grad, times["forward"], times["gradient"]
 
 
+def _absorb_gradient(variant: str, mode: str):
+    """The 32^2 absorb scene's gradient in sigma_t.data (physical absorption, the replay by cells) as
+    NumPy: ``mode`` ``packed`` (the packet flush), ``scalar`` (eight scalar scatters) or ``ad`` (through
+    Dr.Jit's AD) (issue 17, celladj)."""
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    import rcq.scenes
+    from rcq.io.scene import load_scene
+
+    scene = load_scene(rcq.scenes.path("absorb.xml"), res="32", spp="1")
+    R = scene.integrator().renderer
+    R.by_cells, R.packed_cells = mode != "ad", mode == "packed"
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params=params, spp=1, seed=3)
+    w = mi.TensorXf(np.random.default_rng(0).uniform(0, 1, img.shape).astype(np.float32))
+    dr.backward(dr.sum(img * w))
+    return np.array(dr.grad(params[key]))
+
+
 def scene_of(frame):
     return frame.scene
 
@@ -358,6 +386,17 @@ def main(argv=None) -> int:
         out["checks"].append({"gradient_skipping": integ, "max_rel_vs_no_skipping": err, "passed": passed})
         print(f"{args.variant} gradient with skipping against without, {integ}: max |difference| / max |g| "
               f"{err:.2e} {'ok' if passed else 'FAILED'}", flush=True)
+    # Physical absorption's replay by cells (issue 17, celladj): the packet flush (Auto, atomics on the GPU)
+    # and the scalar one against the CPU's replay through AD
+    ref = _absorb_gradient("llvm_ad_rgb", "ad")
+    for mode in ("packed", "scalar"):
+        g = _absorb_gradient(args.variant, mode)
+        err = float(abs(g - ref).max() / abs(ref).max())
+        passed = err < 1e-4
+        ok &= passed
+        out["checks"].append({"absorb_gradient_by_cells": mode, "max_rel_vs_llvm_ad": err, "passed": passed})
+        print(f"{args.variant} absorb gradient by cells ({mode} flush) against llvm_ad_rgb through AD: "
+              f"max |difference| / max |g| {err:.2e} {'ok' if passed else 'FAILED'}", flush=True)
     gn, gres = (64, 128) if args.quick else (256, 512)
     _, t_fwd, t_grad = _gradient(args.variant, sphere_density(gn), gres)
     out["timings"].append({"gradient_grid": gn, "image": gres, "forward_s": t_fwd, "image_and_gradient_s": t_grad,
