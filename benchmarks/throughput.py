@@ -74,9 +74,12 @@ def main(argv=None) -> int:
     lookup_only, lookup_samples = lookup_frame(DataLookup(sphere_density(args.n), "float32"), args.res, 256)
     nearest_only, _ = lookup_frame(DataLookup(sphere_density(args.n), "float32"), args.res, 256, nearest=True)
     plain, base_samples = march_frame(sphere_density(128), args.res, 256)
+    # the same plain march on this benchmark's own grid at its rate (n f steps across the cube)
+    plain_same, same_samples = march_frame(data, args.res, int(round(args.n * args.f)))
     lookup_only()
     nearest_only()
     plain()
+    plain_same()
 
     import rcq.march.march as march
 
@@ -92,7 +95,8 @@ def main(argv=None) -> int:
 
     img_main = np.array(as_main(frame)())
     runs = {"packed": frame, "main_lookup": as_main(frame), "lookup_only": lookup_only,
-            "nearest_only": nearest_only, "plain_march": plain}
+            "nearest_only": nearest_only, "plain_march": plain,
+            "plain_march_same_grid": plain_same}
     t = {k: [] for k in runs}
     for _ in range(args.frames):  # alternating: the machine's speed drifts
         for k, fn in runs.items():
@@ -112,6 +116,8 @@ def main(argv=None) -> int:
     # rates in samples/s; per-round ratios of rates are inverse ratios of times
     vs_lookup = paired("lookup_only", "packed") * samples / lookup_samples
     vs_plain = paired("plain_march", "packed") * samples / base_samples
+    vs_plain_same = paired("plain_march_same_grid", "packed") * samples / same_samples
+    same_rate = same_samples / statistics.median(t["plain_march_same_grid"]) / 1e6
     vs_main = paired("main_lookup", "packed")
     result = {
         "benchmark": "throughput",
@@ -139,6 +145,8 @@ def main(argv=None) -> int:
         "image_max_diff_to_main_lookup": float(np.abs(img_packed - img_main).max()),
         "baseline_msamples_per_s": base_rate,
         "rate_vs_baseline": vs_plain,
+        "baseline_same_grid_msamples_per_s": same_rate,
+        "rate_vs_baseline_same_grid": vs_plain_same,
         "lookup_only_msamples_per_s": ceiling,
         "rate_vs_lookup_only": vs_lookup,
         "main_lookup_msamples_per_s": samples / statistics.median(t["main_lookup"]) / 1e6,
@@ -150,7 +158,9 @@ def main(argv=None) -> int:
           f"first frame {first:.3f} s (with compilation), "
           f"then {per_frame:.3f} s/frame, {samples / 1e6:.1f} M samples, "
           f"{result['msamples_per_s']:.0f} M samples/s; plain Dr.Jit march (128^3, 256 steps) "
-          f"{base_rate:.0f} M samples/s in the same run: ratio {vs_plain:.2f}; loops that only "
+          f"{base_rate:.0f} M samples/s in the same run: ratio {vs_plain:.2f}; on this grid "
+          f"({args.n}^3, {int(round(args.n * args.f))} steps) {same_rate:.0f} M samples/s: ratio "
+          f"{vs_plain_same:.2f}; loops that only "
           f"look the data up: trilinear {ceiling['trilinear']:.0f} (ratio {vs_lookup:.2f}), nearest "
           f"{ceiling['nearest']:.0f} M samples/s; as main's march {result['main_lookup_msamples_per_s']:.0f} "
           f"M samples/s (packed is {vs_main:.2f}x as fast; image equal: {result['image_equal_to_main_lookup']})")
