@@ -34,16 +34,23 @@ def changes(name: str, n: int = 64) -> tuple[float, float]:
         t_lo = np.nanmax(np.minimum(-a / b, (1 - a) / b), axis=1)
         t_hi = np.nanmin(np.maximum(-a / b, (1 - a) / b), axis=1)
     dt = grid.voxel_length / f
-    flips = samples = 0
+    flips = samples = corners = 0
     for i in np.nonzero(t_hi > np.maximum(t_lo, 0))[0]:
         t = np.arange(max(t_lo[i], 0) + dt / 2, t_hi[i], dt)
         cell = np.floor((a[i] + np.outer(t, b[i])) * res - 0.5)
         samples += len(t)
-        flips += int(np.count_nonzero(np.any(np.diff(cell, axis=0) != 0, axis=1)))
-    return flips / max(samples, 1), f
+        step = np.diff(cell, axis=0)
+        moved = np.count_nonzero(step != 0, axis=1)
+        flips += int(np.count_nonzero(moved))
+        # corners a flush writes if the corners shared with the next cell were carried over: 8 - 2^(3 - axes)
+        # for a step of one cell along `axes` axes, all 8 for a longer jump
+        near = np.all(np.abs(step) <= 1, axis=1)
+        corners += int(np.sum(np.where(moved == 0, 0, np.where(near, 8 - 2 ** (3 - moved), 8))))
+    return flips / max(samples, 1), f, corners / max(samples, 1)
 
 
 if __name__ == "__main__":
     for name in sys.argv[1:] or ["absorb", "mni"]:
-        rate, f = changes(name)
-        print(f"{name}: f = {f:g}, {rate:.3f} cell changes per sample")
+        rate, f, corners = changes(name)
+        print(f"{name}: f = {f:g}, {rate:.3f} cell changes per sample: {8 * rate:.2f} corner scatters per "
+              f"sample, {corners:.2f} if the corners shared with the next cell were carried over")

@@ -1,6 +1,6 @@
 """Pieces of the reverse-mode replay by cells, alternated in one process (issue 17, celladj).
 
-    python benchmarks/celladj_pieces.py [res] [absorb|data] [variants,...]
+    python benchmarks/celladj_pieces.py [res] [absorb|data] [variants,...] [rounds] [json]
 
 Variants (monkeypatched, timing only; the gradients of most are wrong on purpose):
 ``scalar`` (the replay by cells, eight scalar scatter-adds per flush), ``packed`` (one packet per
@@ -99,17 +99,34 @@ def gradient():
     return t1 - t0
 
 
+orig_attached = R.DataLookup.attached.__func__
+
+
+def attached_detached(cls, *a, **kw):
+    """``noad``: the attached lookup cut from the graph (the replay's AD scatters vanish; timing only)."""
+    out = orig_attached(cls, *a, **kw)
+    out.array = dr.detach(out.array)
+    return out
+
+
 def setup(v):
     """``scalar``: the replay by cells with eight scalar scatters per flush; ``packed``: one packet;
     ``old``: scalar flush and the padding's adjoint through Dr.Jit's AD (main before this branch);
     ``new``: the defaults (the packet where it pays, the padding's adjoint through AD); ``fold``: the
     defaults with the explicit fold (VolumeRenderer.explicit_fold); ``gradprimal``: the defaults with the
-    primal by the gradient plan (VolumeRenderer.forward_primal off)."""
+    primal by the gradient plan (VolumeRenderer.forward_primal off); ``noad``: the defaults with the
+    attached lookup cut from the AD graph (no scatter at all; TF mode: the replay's cost without them);
+    ``carry``: the scalar flush carrying the shared corners over (Replay.share_corners);
+    ``tfcells``: TF mode by cells (VolumeRenderer.tf_by_cells),
+    ``tfcarry``: with the carry too."""
     R.VolumeRenderer.by_cells = v != "ad"
-    R.VolumeRenderer.packed_cells = {"packed": True, "scalar": False, "old": False}.get(v)
+    R.VolumeRenderer.packed_cells = {"packed": True, "scalar": False, "carry": False, "old": False}.get(v)
     R.VolumeRenderer.explicit_fold = v == "fold"
     R.VolumeRenderer.forward_primal = v not in ("old", "gradprimal")
-    plain = ("scalar", "ad", "packed", "old", "new", "fold", "gradprimal")
+    A.Replay.share_corners = v in ("carry", "tfcarry")
+    R.VolumeRenderer.tf_by_cells = v in ("tfcells", "tfcarry")
+    R.DataLookup.attached = classmethod(attached_detached if v == "noad" else orig_attached)
+    plain = ("scalar", "ad", "packed", "old", "new", "fold", "gradprimal", "noad", "carry", "tfcells", "tfcarry")
     A.Replay.stepper = orig_stepper if v in plain else patched(v)
 
 
@@ -139,3 +156,13 @@ for v in variants:
     m = statistics.median(T[v])
     print(f"  {v:10s} backward {m * 1e3:6.1f} ms  ({m / f:.2f} x forward; min {min(T[v]) * 1e3:.1f} ms, "
           f"{min(T[v]) / min(F):.2f} x the fastest forward)")
+if len(sys.argv) > 5:
+    import json
+
+    sys.path.insert(0, __import__("os").path.dirname(__file__))
+    from common import git_rev, machine
+
+    with open(sys.argv[5], "w", encoding="utf-8") as fh:
+        json.dump({"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "machine": machine(),
+                   "commit": git_rev(), "argv": sys.argv[1:], "load_average": __import__("os").getloadavg(),
+                   "forward_s": F, "backward_s": T}, fh, indent=1)

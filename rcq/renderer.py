@@ -553,10 +553,14 @@ class VolumeRenderer:
             replay = Replay(None if C is None else dC, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
                             T, drop_rest=drop_rest)
             attached = plan.grid.lookup
-            if self.by_cells and C is None and set(self.gradient_inputs(scene)) == {"sigma_t.data"} \
+            # TF mode by cells: post-classified by a linear TF of the value alone (its slopes: the explicit
+            # derivative; a gradient stencil, Phong's, stays with AD)
+            tf_cells = (self.tf_by_cells and C is not None and self.options.order == "post"
+                        and not self.options.needs_gradient and getattr(plan.classify, "with_slopes", None) is not None)
+            if self.by_cells and (C is None or tf_cells) and set(self.gradient_inputs(scene)) == {"sigma_t.data"} \
                     and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
-                # physical absorption: the explicit adjoint, gathered per cell (Replay.by_cells), from the
-                # detached lookup (the same float32 values, padded the same way)
+                # physical absorption or TF mode: the explicit adjoint, gathered per cell (Replay.by_cells), from
+                # the detached lookup (the same float32 values, padded the same way)
                 # the replay indexes cells row by row (not rcq.volume.packed's bricks): the attached lookup's
                 # padded array, detached (the same float32 values, already on the device)
                 rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
@@ -598,6 +602,12 @@ class VolumeRenderer:
 
     #: the gradient's primal march by the forward's plan where it gives the same bits (:meth:`_forward_primal`)
     forward_primal = True
+
+    #: TF mode's data gradient by cells too (post-classified, unshaded, a linear TF: the TF's slopes); off by
+    #: default: measured no faster than the replay through AD on the 256^2 MNI data gradient (77.3 against
+    #: 78.7 ms, alternated; at f = 1 a ray changes cells at 0.93 of its samples, so nothing is gathered
+    #: per cell, and the packet flush does not fit the MNI grid: BENCHMARKS.md, "Cheaper data gradients")
+    tf_by_cells = False
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
     by_cells = True

@@ -510,16 +510,23 @@ def test_the_packed_flush_equals_the_scalar_flush_and_ad(rng, integrator, data_k
     if data_kind == "exact":
         data = np.random.default_rng(5).choice(np.array([-0.5, 0.0, 0.0, 0.5, 1.0], np.float32), (4, 5, 6))
     out = {}
-    for mode in ("packed", "scalar", "ad"):
+    import rcq.march.adjoint as A
+
+    for mode in ("packed", "scalar", "carry", "ad"):
         scene, _ = _scene(np.random.default_rng(3), integrator, data=None if data is None else data.copy())
         R = scene.integrator().renderer
         R.by_cells = mode != "ad"
         R.packed_cells = mode == "packed"
-        out[mode] = _reverse(scene, KEYS["data"], o, d, dL)
+        A.Replay.share_corners = mode == "carry"
+        try:
+            out[mode] = _reverse(scene, KEYS["data"], o, d, dL)
+        finally:
+            A.Replay.share_corners = False
     ref = np.abs(out["ad"]).max()
     assert ref > 1e-3
     assert np.abs(out["packed"] - out["ad"]).max() < 1e-6 * ref
     assert np.abs(out["packed"] - out["scalar"]).max() < 1e-6 * ref
+    assert np.abs(out["carry"] - out["ad"]).max() < 1e-6 * ref  # the scalar flush carrying shared corners
 
 
 def test_a_packet_that_drops_a_corner_is_detected(rng, monkeypatch):
@@ -587,3 +594,82 @@ def test_the_forward_plans_primal_gives_the_same_gradient(rng, integrator):
     assert used == {True: True, False: False}
     assert np.abs(out[False]).max() > 1e-3
     assert np.array_equal(out[True], out[False]), np.abs(out[True] - out[False]).max()
+
+
+TF_CELL_CASES = [
+    {"tf": "linear", "tf_points": PTS},
+    {"tf": "linear", "tf_points": PTS, "termination": 0.3, "samples_per_voxel": 3.0},
+    {"tf": "linear", "tf_points": PTS, "samples_per_voxel": 0.6, "empty_space_skipping": False},
+    {"tf": "linear", "tf_points": PTS, "opacity_correction": False},
+]
+
+
+@pytest.mark.parametrize("integrator", TF_CELL_CASES)
+@pytest.mark.parametrize("data_kind", ["random", "exact"])
+def test_tf_replay_by_cells_equals_the_replay_through_ad(rng, integrator, data_kind):
+    """TF mode by cells (post-classified, unshaded: dL/dv = w_tau dtau/dv + w_c . dc/dv with the TF's slopes,
+    rcq.optics.transfer.LinearTF.eval_with_slopes, and the corners shared with the next cell carried over,
+    Replay._carry) against the replay through Dr.Jit's AD, with and without the carry. Hard data: the TF's
+    own control points (0.35, 0.7: the slope changes there, both take the right-hand segment), 0 and 1
+    (the ends) and a value past the last point (slope 0); a 4x5x6 grid (the padding carries much of the
+    gradient); termination, f below 1 (cells jumped), skipping off, no opacity correction. The same terms
+    per corner in another order, and 1/(1 - alpha) for neg_log1m's series' derivative (relative
+    difference below 1e-8): 1e-6 of the largest entry, as the physical case."""
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+    data = None
+    if data_kind == "exact":
+        data = np.random.default_rng(5).choice(np.array([0.0, 0.35, 0.7, 1.0, 1.25], np.float32), (4, 5, 6))
+    out = {}
+    for mode in ("carry", "nocarry", "ad"):
+        scene, _ = _scene(np.random.default_rng(3), integrator, data=None if data is None else data.copy())
+        R = scene.integrator().renderer
+        R.by_cells = R.tf_by_cells = mode != "ad"
+        import rcq.march.adjoint as A
+
+        A.Replay.share_corners = mode == "carry"
+        try:
+            out[mode] = _reverse(scene, KEYS["data"], o, d, dL)
+        finally:
+            A.Replay.share_corners = False
+    ref = np.abs(out["ad"]).max()
+    assert ref > 1e-3
+    for mode in ("carry", "nocarry"):
+        assert np.abs(out[mode] - out["ad"]).max() < 1e-6 * ref, (mode, np.abs(out[mode] - out["ad"]).max() / ref)
+
+
+def test_tf_by_cells_is_used_and_a_wrong_slope_or_carry_is_detected(rng, monkeypatch):
+    """The can-fail of the test above: the TF's opacity slope halved, and a carry that keeps the old
+    corner 0 in every slot, are both far from the AD replay; and the TF case does take the cells path."""
+    import rcq.march.adjoint as A
+    from rcq.optics.transfer import LinearTF
+
+    integrator = {"tf": "linear", "tf_points": PTS}
+    o, d = _rays(rng)
+    dL = rng.uniform(0, 1, (o.shape[0], 3))
+
+    def grad(by_cells):
+        scene, _ = _scene(np.random.default_rng(3), integrator)
+        R = scene.integrator().renderer
+        R.by_cells = R.tf_by_cells = by_cells
+        return _reverse(scene, KEYS["data"], o, d, dL)
+
+    ad = grad(False)
+    seen = []
+    real_by_cells = A.Replay.by_cells
+    monkeypatch.setattr(A.Replay, "by_cells", lambda self, *a, **k: seen.append(1) or real_by_cells(self, *a, **k))
+    grad(True)
+    assert seen, "the TF case did not take the replay by cells"
+    real = LinearTF.eval_with_slopes
+    monkeypatch.setattr(LinearTF, "eval_with_slopes", lambda self, v: (*real(self, v)[:3], 0.5 * real(self, v)[3]))
+    assert np.abs(grad(True) - ad).max() > 1e-2 * np.abs(ad).max()
+    monkeypatch.setattr(LinearTF, "eval_with_slopes", real)
+    real_carry = A.Replay._carry
+
+    def bad_carry(self, old, new, g):
+        out = real_carry(self, old, new, g)
+        return tuple(dr.select(new == old, g[0], gk) for gk in out)
+
+    monkeypatch.setattr(A.Replay, "_carry", bad_carry)
+    monkeypatch.setattr(A.Replay, "share_corners", True)
+    assert np.abs(grad(True) - ad).max() > 1e-2 * np.abs(ad).max()

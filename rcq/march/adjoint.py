@@ -168,6 +168,60 @@ class Replay:
 
     #: how the cells' scatter-adds run (Dr.Jit's choice: a copy per thread on the CPU, atomics on the GPU)
     reduce_mode = dr.ReduceMode.Auto
+    #: the scalar flush carries the corners shared with the next cell (one step along 1 to 3 axes) over
+    #: instead of flushing them (:meth:`_carry`); False (the default): every corner is flushed at every
+    #: change of cell. Measured slower: 143.5 against 131.2 ms for the 256^2 absorb backward with the
+    #: scalar flush (alternated; BENCHMARKS.md, "Cheaper data gradients"): a masked scatter costs about
+    #: as much with fewer active lanes (Dr.Jit's LLVM scatter-add walks the packet's lanes up to the last
+    #: active one), and the carry's 64 selects per sample cost more than the lanes it saves
+    share_corners = False
+
+    def _carry(self, old, new, g):
+        r"""The corner sums for the cell ``new`` from those of ``old``: flushed (scatter-added) where the
+        cell changes, returned as they continue into the new cell's slots.
+
+        A step of :math:`(d_x, d_y, d_z) \in \{-1, 0, 1\}^3` cells keeps the corners that both cells
+        share: new corner (i, j, k) is old corner (i + d_x, j + d_y, k + d_z) where that is one (each
+        coordinate in {0, 1}); the others are flushed. One step along one axis keeps 4 of 8, along two 2,
+        along three 1; the same cell keeps all 8; a longer jump (skipping, a first sample) none. The step
+        is read from the base indices' difference, :math:`\Delta = d_x + d_y s_y + d_z s_z` with the
+        padded strides: :math:`e = \Delta + s_z + s_y + 1 = e_x + e_y s_y + e_z s_z` with every
+        :math:`e \in \{0, 1, 2\}` for a one-cell step, decoded by integer division; no other step
+        decodes into that range, since a cell's x index (PAD - 1 .. N + PAD) moves by at most N + 1 <
+        s_y - 2 (and alike for y). Measured on the MNI scan at f = 1: 7.46 corner scatters per sample
+        without the carry, 4.92 with it (benchmarks/celladj_cell_changes.py). The packet flush writes all
+        eight at every change (one packet however many are shared): it carries nothing."""
+        started = old != NO_CELL
+        if self._packed is not None or not self.share_corners:
+            same = new == old
+            self._flush(old, g, ~same & started)
+            return tuple(dr.select(same, gk, 0.0) for gk in g)
+        sy, sz = self._offsets[2], self._offsets[4]
+        e = mi.Int32(new) - mi.Int32(old) + (sz + sy + 1)
+        ez = e // sz
+        r = e - ez * sz
+        ey = r // sy
+        ex = r - ey * sy
+        near = started & (e >= 0) & (ex <= 2) & (ey <= 2) & (ez <= 2)
+        eq = [[near & (c == k) for k in range(3)] for c in (ex, ey, ez)]  # eq[axis][e_axis]
+        # along one axis: new index 0 comes from old index e - 1 (e in 1, 2), new 1 from old e (e in 0, 1)
+        sources = {0: ((0, 1), (1, 2)), 1: ((0, 0), (1, 1))}  # new index -> ((old index, e), ...)
+        out = []
+        for c in range(8):
+            idx = (c & 1, (c >> 1) & 1, (c >> 2) & 1)
+            gk = mi.Float(0.0)
+            for ox, mx in sources[idx[0]]:
+                for oy, my in sources[idx[1]]:
+                    for oz, mz in sources[idx[2]]:
+                        gk = dr.select(eq[0][mx] & eq[1][my] & eq[2][mz], g[ox + 2 * oy + 4 * oz], gk)
+            out.append(gk)
+        # old index 0 continues where e in (0, 1), old 1 where e in (1, 2)
+        kept = [[eq[a][0] | eq[a][1], eq[a][1] | eq[a][2]] for a in range(3)]
+        for c, off in enumerate(self._offsets):
+            carried = kept[0][c & 1] & kept[1][(c >> 1) & 1] & kept[2][(c >> 2) & 1]
+            dr.scatter_reduce(dr.ReduceOp.Add, self.cells, g[c], old + off, started & ~carried & (g[c] != 0.0),
+                              mode=self.reduce_mode)
+        return tuple(out)
 
     def _flush(self, base, g, active):
         if self._packed is not None:
@@ -191,16 +245,23 @@ class Replay:
         dC, dT, C_N, C_N_err, T_N = self.dC, self.dT, self.C, self.C_err, self.T
         drop_rest = self.drop_rest
         if self.cells is not None:
-            inner, flush = comp.comp, self._flush
+            inner, carry = comp.comp, self._carry
 
             def step_cells(state, tau, color, cell):
-                base, w, dtau_dv = cell
-                new = inner.step(state.inner, tau, None)
-                gv = (-dT * T_N) * dtau_dv  # dL/dv: physical mode without colour, dL/dtau = -dT T_N
-                same = base == state.base
-                flush(state.base, state.g, ~same & (state.base != NO_CELL))
-                g = tuple(dr.select(same, gk, 0.0) + gv * wk for gk, wk in zip(state.g, corner_weights(w),
-                                                                            strict=True))
+                base, w, dtau_dv = cell[:3]
+                acc = state.inner
+                new = inner.step(acc, tau, color)
+                w_tau = -dT * T_N  # physical mode without colour: dL/dtau = -dT T_N
+                if color is not None and dC is not None:
+                    # TF mode: dL/dv = w_tau dtau/dv + w_c . dc/dv with the weights of step() below
+                    rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
+                    w_tau = w_tau + dr.sum(dC * (new.transmittance() * color - rest))
+                    w_c = dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau, TAU_MAX)))
+                    gv = w_tau * dr.select(tau < TAU_MAX, dtau_dv, 0.0) + dr.sum(w_c * cell[3])
+                else:
+                    gv = w_tau * dtau_dv
+                g = carry(state.base, base, state.g)
+                g = tuple(gk + gv * wk for gk, wk in zip(g, corner_weights(w), strict=True))
                 return CellState(new, base, g)
 
             return step_cells

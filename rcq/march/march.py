@@ -329,6 +329,13 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         # the entry of its end values with its optical depth scaled by
         # its length: exact for a constant value.
         tau = neg_log1m(alpha) * (length / dt)
+    elif cells and classify is not None:  # TF mode's replay by cells: the value's derivative, by the TF's slopes
+        v, base, w = lookup.cell(a + b * t_mid)
+        color, alpha, dc, da = classify.with_slopes(v)
+        r = (length * inv_h) if corrected else 1.0
+        tau = neg_log1m(alpha) * r
+        # d tau / d v = r da / (1 - alpha) (neg_log1m's derivative; 0 where the opacity is clipped at 0 or 1)
+        after = (base, w, dr.select((alpha > 0.0) & (alpha < 1.0), da * r / (1.0 - alpha), 0.0), dc)
     elif classify is not None:
         if ahead is not None:
             color, alpha = ahead[0](ahead[1])

@@ -115,12 +115,26 @@ class LinearTF:
     # -- kernel ------------------------------------------------------------
     def eval(self, v):
         """Dr.Jit: colour (``mi.Color3f``) and opacity (``mi.Float``) at ``v``."""
+        return self.eval_with_slopes(v)[:2]
+
+    def eval_with_slopes(self, v):
+        r"""Dr.Jit: ``(colour, opacity, dcolour/dv, dopacity/dv)`` at ``v``; colour and opacity are
+        :meth:`eval`'s, bit for bit (it is this with the slopes dropped).
+
+        On the segment :math:`[x_k, x_{k+1})` that v falls into, each channel is
+        :math:`\mathrm{clip}(c_k + s_k (v - x_k), 0, 1)` with the segment's slope :math:`s_k`
+        (0 below the first point and from the last on), so its derivative is :math:`s_k` where the line
+        lies strictly inside (0, 1) and 0 where it is clipped, at the bounds included: the derivative
+        Dr.Jit's AD takes of the same expression (``clip`` is ``maximum(minimum(x, 1), 0)``, whose ties pass
+        the gradient to the bound). At a control point the segment to its right is taken, as the
+        selection does; a TF of one point is constant (slopes 0)."""
         pts = self.points
         K = pts.shape[0]
         op = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731
         if K == 1:
             c = mi.Color3f(op(pts[0, 1]), op(pts[0, 2]), op(pts[0, 3]))
-            return c + 0.0 * v, op(pts[0, 4]) + 0.0 * v
+            zero = mi.Float(0.0)
+            return c + 0.0 * v, op(pts[0, 4]) + 0.0 * v, mi.Color3f(zero, zero, zero), zero
         slopes = np.diff(pts[:, 1:], axis=0) / np.diff(pts[:, 0])[:, None]
         slopes = np.vstack([slopes, np.zeros((1, 4))])  # constant past the last point
         X = [op(x) for x in pts[:, 0]]
@@ -136,10 +150,11 @@ class LinearTF:
                 c_sel[j] = dr.select(m, Cs[k][j], c_sel[j])
                 s_sel[j] = dr.select(m, S[k][j], s_sel[j])
         dv = v - x_sel
-        out = [dr.fma(s_sel[j], dv, c_sel[j]) for j in range(4)]
+        raw = [dr.fma(s_sel[j], dv, c_sel[j]) for j in range(4)]
         # Rounding can push a steep segment a hair past its end values.
-        out = [dr.clip(o, 0.0, 1.0) for o in out]
-        return mi.Color3f(out[0], out[1], out[2]), out[3]
+        out = [dr.clip(o, 0.0, 1.0) for o in raw]
+        d = [dr.select((o > 0.0) & (o < 1.0), s_sel[j], 0.0) for j, o in enumerate(raw)]
+        return mi.Color3f(out[0], out[1], out[2]), out[3], mi.Color3f(d[0], d[1], d[2]), d[3]
 
     def eval_arrays(self, v, color, alpha):
         r"""Dr.Jit, differentiable in the control points' colours and opacities.

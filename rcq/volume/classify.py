@@ -60,6 +60,9 @@ def post_classifier(grid: Grid, opts: RaycastOptions, lights):
     if not need_g:
         # the march may look the value up itself (one sample ahead): unshaded, the TF of v is all
         classify.from_value = lambda v: _classify_value(opts.tf, v, None, h)
+        if hasattr(type(opts.tf), "eval_with_slopes"):  # a linear TF (not one of attached arrays)
+            # the replay by cells' explicit adjoint (rcq.march.adjoint.Replay.by_cells): the TF's slopes too
+            classify.with_slopes = opts.tf.eval_with_slopes
     return classify
 
 
