@@ -528,9 +528,10 @@ class VolumeRenderer:
         ``sampler`` state (a clone serves the primal) and back-propagates.
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
         primal = None
+        inputs = self.gradient_inputs(scene)  # once (it traverses the medium)
         if plan is None:
-            plan = self.gradient_plan(scene, padded_leaf=self.explicit_fold)
-            primal = self._forward_primal(scene)
+            plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold)
+            primal = self._forward_primal(scene, inputs)
         keep = {}
         with dr.suspend_grad():
             C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone(),
@@ -557,7 +558,7 @@ class VolumeRenderer:
             # derivative; a gradient stencil, Phong's, stays with AD)
             tf_cells = (self.tf_by_cells and C is not None and self.options.order == "post"
                         and not self.options.needs_gradient and getattr(plan.classify, "with_slopes", None) is not None)
-            if self.by_cells and (C is None or tf_cells) and set(self.gradient_inputs(scene)) == {"sigma_t.data"} \
+            if self.by_cells and (C is None or tf_cells) and set(inputs) == {"sigma_t.data"} \
                     and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
                 # physical absorption or TF mode: the explicit adjoint, gathered per cell (Replay.by_cells), from
                 # the detached lookup (the same float32 values, padded the same way)
@@ -586,7 +587,7 @@ class VolumeRenderer:
                                          flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             dr.eval()
 
-    def _forward_primal(self, scene):
+    def _forward_primal(self, scene, inputs: dict):
         """The forward render's own plan for the gradient's primal march, where it composites the same
         bits as the gradient plan (the replay's compensated sums need the primal's bits): TF mode,
         post-classified, no gradient stencil (no shading, a TF of the value alone), the grid's data the
@@ -596,7 +597,7 @@ class VolumeRenderer:
         :attr:`forward_primal` off."""
         opts = self.options
         if not (self.forward_primal and opts.tf is not None and opts.order == "post" and not opts.needs_gradient
-                and set(self.gradient_inputs(scene)) == {"sigma_t.data"}):
+                and set(inputs) == {"sigma_t.data"}):
             return None
         return self.plan(scene)
 

@@ -588,9 +588,9 @@ def test_the_forward_plans_primal_gives_the_same_gradient(rng, integrator):
         R = scene.integrator().renderer
         R.forward_primal = fwd
         out[fwd] = _reverse(scene, KEYS["data"], o, d, dL)
-        used[fwd] = R._forward_primal(scene) is not None
+        used[fwd] = R._forward_primal(scene, R.gradient_inputs(scene)) is not None
         if fwd:
-            assert type(R._forward_primal(scene).grid.lookup).__name__ == "PackedLookup"
+            assert type(R._forward_primal(scene, R.gradient_inputs(scene)).grid.lookup).__name__ == "PackedLookup"
     assert used == {True: True, False: False}
     assert np.abs(out[False]).max() > 1e-3
     assert np.array_equal(out[True], out[False]), np.abs(out[True] - out[False]).max()
