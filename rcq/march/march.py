@@ -221,12 +221,16 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
 
     # Segments to visit: j_lo <= j < j_hi, less a gap that the visit order i
     # (j = i front to back, n - 1 - i back to front) jumps from gap_from to gap_to.
-    j_lo, j_hi, gap_from, gap_to = mi.Float(0.0), n, None, None
+    # With Skipper.every_gap, every gap instead, found as the counter reaches it: ``lazy`` is the
+    # walk's state (loop state) and ``advance`` its step (rcq.march.skip.gap_walker).
+    j_lo, j_hi, gap_from, gap_to, lazy, advance = mi.Float(0.0), n, None, None, None, None
     if plan.skipper is not None and plan.skipper.skips:
         # pre-integrated segments carry their end value: no jumps
-        j_lo, j_hi, gap_from, gap_to, active = visit_range(
+        j_lo, j_hi, gap_from, gap_to, active, walker = visit_range(
             plan.skipper, a, b, t0, t1, inv_dt, offset, n, active, reverse=reverse,
-            jump_gap=table_lookup is None, walked=walked)
+            jump_gap=table_lookup is None, walked=walked, every_gap=plan.skipper.every_gap)
+        if walker is not None:
+            lazy, advance = walker
 
     # Every other empty block: a per-sample jump over the rest of the block the next segment begins in.
     jump = None
@@ -273,6 +277,8 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             i_next = i + 1.0
             if gap_from is not None:
                 i_next = dr.select(i_next == gap_from, gap_to, i_next)
+            if advance is not None:
+                i_next, lazy = advance(i_next, lazy, active)
             if jump is not None:
                 i_next = jump(i_next)
             s_next, e_next = segments.bounds(n - 1.0 - i_next if reverse else i_next, t0, t1, dt, n, offset)
@@ -294,6 +300,8 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             i += 1.0
             if gap_from is not None:
                 i = dr.select(i == gap_from, gap_to, i)
+            if advance is not None:
+                i, lazy = advance(i, lazy, active)
             if jump is not None:
                 i = jump(i)
         active &= i < i_end

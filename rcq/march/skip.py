@@ -233,6 +233,10 @@ class Skipper:
     #: samples and cost 3 to 25 % more time (its block lookup at every sample; BENCHMARKS.md).
     per_sample = False
 
+    #: jump every empty gap inside the occupied span, each found by a walk over the blocks as the
+    #: march reaches it (:func:`gap_walker`), instead of the walk's longest gap alone
+    every_gap = False
+
     def jumper(self, a, b, t0, t1, inv_dt, offset, n, *, reverse: bool):
         """A callable ``jump(i) -> i``: the visit counter past the segments that lie wholly in the
         empty block where segment i begins (in the march's direction), or ``i`` itself.
@@ -337,7 +341,7 @@ class Skipper:
 
 
 @dr.syntax
-def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = False):
+def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = False, longest: bool = True):
     """Where each ray's non-empty blocks begin and end, and its largest gap between them.
 
     Returns ``(t_first, t_last, gap_start, gap_end)``: the ray enters its
@@ -362,6 +366,9 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
     blocks before): the ray's error bound is ``A l^2 + B l`` at step l
     (:mod:`rcq.march.adaptive`). The walk's steps do not depend on the
     flags, so the sums are the same with skipping on or off.
+
+    ``longest=False``: the gap is not looked for (both +inf; the lazy walk of
+    :func:`gap_walker` finds every gap itself).
     """
     step = skipper.for_ray(a, b)
     res = skipper.res
@@ -392,12 +399,13 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
             sum_b += w * dr.fma(dr.gather(mi.Float, table, base + 2), length, dr.gather(mi.Float, table, base + 3))
             tau_lo += dr.gather(mi.Float, table, base + 4) * length
         seen = first < dr.inf
-        # An empty run between two non-empty blocks ends here: keep the longest.
-        closes = ~empty & seen & (run_end < dr.inf)
-        longer = closes & ((t - run_end) > dr.select(gap_start < dr.inf, gap_end - gap_start, 0.0))
-        gap_start = dr.select(longer, run_end, gap_start)
-        gap_end = dr.select(longer, t, gap_end)
-        run_end = dr.select(~empty, dr.inf, dr.select(seen & (run_end == dr.inf), t, run_end))
+        if longest:
+            # An empty run between two non-empty blocks ends here: keep the longest.
+            closes = ~empty & seen & (run_end < dr.inf)
+            longer = closes & ((t - run_end) > dr.select(gap_start < dr.inf, gap_end - gap_start, 0.0))
+            gap_start = dr.select(longer, run_end, gap_start)
+            gap_end = dr.select(longer, t, gap_end)
+            run_end = dr.select(~empty, dr.inf, dr.select(seen & (run_end == dr.inf), t, run_end))
         first = dr.select(~empty & ~seen, t, first)
         last = dr.select(~empty, dr.maximum(t_exit, last), last)
         t = t_exit
@@ -407,8 +415,8 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
 
 
 def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, reverse: bool, jump_gap: bool,
-                walked=None):
-    """The segments the march visits: ``(j_lo, j_hi, gap_from, gap_to, active)``.
+                walked=None, every_gap: bool = False):
+    """The segments the march visits: ``(j_lo, j_hi, gap_from, gap_to, active, lazy)``.
 
     Segment j (:mod:`rcq.march.segments`) spans ``[t0 - offset + j dt, + dt]``
     (``inv_dt`` = 1 / dt);
@@ -421,15 +429,21 @@ def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, re
     margin ``1e-6 |x| + 0.01`` moves every bound by more than that towards
     visiting more, so no segment that holds opacity is dropped.
 
+    ``every_gap`` (with ``jump_gap``): every gap, found lazily as the march
+    reaches it (:func:`gap_walker`): ``gap_from`` and ``gap_to`` are None and
+    ``lazy`` is ``((gap_from, gap_to, s), advance)``, the walk's first state
+    (the march's loop state) and its step; ``lazy`` is None otherwise. The
+    walk before the march then looks for no longest gap.
+
     ``walked``: the first four results of :func:`occupied_interval` when the
     caller has walked already (the error target needs the walk's sums first).
     """
+    lazy = every_gap and jump_gap
     t_first, t_last, g_start, g_end = walked if walked is not None else occupied_interval(
-        skipper, a, b, t0, t1, active)
+        skipper, a, b, t0, t1, active, longest=not lazy)
 
     def x_of(t):
-        x = (t - t0 + offset) * inv_dt
-        return x, dr.fma(dr.abs(x), 1e-6, 0.01)
+        return _segment_units(t, t0, inv_dt, offset)
 
     x, m = x_of(t_first)
     found = t_first < dr.inf
@@ -438,12 +452,102 @@ def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, re
     j_hi = dr.select(found, dr.minimum(dr.floor(x + m) + 1.0, n), 0.0)
     active = active & (j_lo < j_hi)
     gap_from = gap_to = None
+    if lazy:
+        start, advance = gap_walker(skipper, a, b, t0, t1, inv_dt, offset, n, t_first, t_last, reverse=reverse)
+        return j_lo, j_hi, None, None, active, (start(active), advance)
     if jump_gap:
-        x, m = x_of(g_start)
-        k_from = dr.ceil(x + m)  # the first segment that starts in the gap
-        x, m = x_of(g_end)
-        k_to = dr.floor(x - m)  # segments below it end in the gap
-        valid = (g_start < dr.inf) & (k_to > k_from)
-        gap_from = dr.select(valid, (n - k_to) if reverse else k_from, -1.0)
-        gap_to = dr.select(valid, (n - k_from) if reverse else k_to, -1.0)
-    return j_lo, j_hi, gap_from, gap_to, active
+        gap_from, gap_to, valid = _gap_visits(g_start, g_end, t0, inv_dt, offset, n, reverse)
+        valid &= g_start < dr.inf
+        gap_from = dr.select(valid, gap_from, -1.0)
+        gap_to = dr.select(valid, gap_to, -1.0)
+    return j_lo, j_hi, gap_from, gap_to, active, None
+
+
+def _segment_units(t, t0, inv_dt, offset):
+    """``(x, m)``: time t in segment units (segment j spans [j, j + 1]) and the margin for its rounding
+    (:func:`visit_range`)."""
+    x = (t - t0 + offset) * inv_dt
+    return x, dr.fma(dr.abs(x), 1e-6, 0.01)
+
+
+def _gap_visits(g_start, g_end, t0, inv_dt, offset, n, reverse: bool):
+    """``(gap_from, gap_to, valid)``: the visit counter's jump over the whole segments inside the empty
+    time span [g_start, g_end] (:func:`visit_range`'s rule, with its margin towards visiting more);
+    ``valid``: at least one segment lies inside."""
+    x, m = _segment_units(g_start, t0, inv_dt, offset)
+    k_from = dr.ceil(x + m)  # the first segment that starts in the gap
+    x, m = _segment_units(g_end, t0, inv_dt, offset)
+    k_to = dr.floor(x - m)  # segments below it end in the gap
+    valid = k_to > k_from
+    if reverse:
+        return n - k_to, n - k_from, valid
+    return k_from, k_to, valid
+
+
+def gap_walker(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, t_first, t_last, *, reverse: bool):
+    """Every empty gap of each ray, found lazily: ``(start, advance)`` for the march's loop.
+
+    The walk of :func:`occupied_interval` (the block a nudge past s, left at its exit plane, the
+    nudge's sliver covered by the block's bounds), taken in pieces as the march goes, in the
+    march's direction: front to back along ``a + s b`` from ``s = t_first``; back to front along
+    ``a + s (-b)``, s = -t from ``s = -t_last`` (the same walk on the mirrored ray). A *gap* is a
+    run of empty probes from s_a to s_b closed by a non-empty one at s_b: every point of
+    [s_a, s_b] lies in (or within the nudge of) an empty block, so the whole segments inside it,
+    by :func:`visit_range`'s rule (:func:`_gap_visits`), hold no opacity. Runs holding no whole
+    segment are passed over; the walk stops at the ray's last non-empty block (t_last, or
+    t_first back to front), past which no run is closed.
+
+    The state is ``(gap_from, gap_to, s)``: the next jump of the visit counter (+inf: none left)
+    and where the walk stands. ``start(active)`` walks to the first gap. ``advance(i, state,
+    active) -> (i, state)``: where the counter i has reached gap_from it jumps to gap_to, and the
+    walk goes on from s to the following gap: a nested loop, one step per block (not per
+    sample), taken only by the rays that jumped; all walks of a ray together cross each of its
+    blocks between t_first and t_last about once.
+    """
+    res = skipper.res
+    crossings = dr.maximum(dr.maximum(dr.abs(b[0]) * res[0], dr.abs(b[1]) * res[1]), dr.abs(b[2]) * res[2])
+    nudge = 0.25 * dr.rcp(crossings)
+    bw = -b if reverse else b
+    step = skipper.for_ray(a, bw)
+    s_end = -t0 if reverse else t1  # probes stay inside the interval, as the walk's do
+    s_limit = -t_first if reverse else t_last
+
+    ray = (step, a, bw, nudge, s_end, s_limit, t0, inv_dt, offset, n, reverse)
+
+    def walk(gap_from, gap_to, s, go):
+        return _walk_to_gap(ray, gap_from, gap_to, s, go)
+
+    def start(active):
+        s = mi.Float(-t_last if reverse else t_first)
+        inf = dr.full(mi.Float, dr.inf, dr.width(s))
+        return walk(inf, inf, s, mi.Bool(active))
+
+    def advance(i, state, active):
+        gap_from, gap_to, s = state
+        hit = i >= gap_from  # the counter steps by one up to gap_from (a gap never begins before the last ends)
+        i = dr.select(hit & (i < gap_to), gap_to, i)
+        return i, walk(gap_from, gap_to, s, active & hit)
+
+    return start, advance
+
+
+@dr.syntax
+def _walk_to_gap(ray, gap_from, gap_to, s, go):
+    """:func:`gap_walker`'s walk: from s to the next gap, on the lanes ``go`` (the others keep their state)."""
+    step, a, bw, nudge, s_end, s_limit, t0, inv_dt, offset, n, reverse = ray
+    gap_from = dr.select(go, dr.inf, gap_from)
+    gap_to = dr.select(go, dr.inf, gap_to)
+    run = dr.full(mi.Float, dr.inf, dr.width(s))  # where the current run of empty probes began
+    live = go & (s < s_limit)
+    while live:
+        empty, s_exit, _ = step(a + bw * dr.minimum(s + nudge, s_end))
+        s_exit = dr.maximum(s_exit, s + nudge)
+        g_start, g_end = (-s, -run) if reverse else (run, s)
+        g_from, g_to, valid = _gap_visits(g_start, g_end, t0, inv_dt, offset, n, reverse)
+        found = ~empty & (run < dr.inf) & valid
+        gap_from = dr.select(found, g_from, gap_from)
+        gap_to = dr.select(found, g_to, gap_to)
+        run = dr.select(empty, dr.minimum(run, s), dr.inf)
+        s = s_exit
+        live &= ~found & (s < s_limit)
+    return gap_from, gap_to, s
