@@ -341,7 +341,7 @@ class Skipper:
 
 
 @dr.syntax
-def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = False, longest: bool = True):
+def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = False, gaps: str = "longest"):
     """Where each ray's non-empty blocks begin and end, and its largest gap between them.
 
     Returns ``(t_first, t_last, gap_start, gap_end)``: the ray enters its
@@ -367,8 +367,10 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
     (:mod:`rcq.march.adaptive`). The walk's steps do not depend on the
     flags, so the sums are the same with skipping on or off.
 
-    ``longest=False``: the gap is not looked for (both +inf; the lazy walk of
-    :func:`gap_walker` finds every gap itself).
+    ``gaps="ends"`` (for the lazy walk of :func:`gap_walker`): instead of the
+    longest gap, the first and the last run of empty blocks between two
+    non-empty ones, ``(t_first, t_last, first_start, first_end, last_start,
+    last_end)`` (+inf where there is none; the same run where there is one).
     """
     step = skipper.for_ray(a, b)
     res = skipper.res
@@ -381,6 +383,8 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
     gap_start = dr.full(mi.Float, dr.inf, width)
     gap_end = dr.full(mi.Float, dr.inf, width)
     run_end = dr.full(mi.Float, dr.inf, width)  # where the current run of empty blocks began
+    ends = gaps == "ends"
+    last_start = last_end = dr.full(mi.Float, dr.inf, width) if ends else None
     sum_a = dr.zeros(mi.Float, width)
     sum_b = dr.zeros(mi.Float, width)
     tau_lo = dr.zeros(mi.Float, width)
@@ -399,18 +403,24 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
             sum_b += w * dr.fma(dr.gather(mi.Float, table, base + 2), length, dr.gather(mi.Float, table, base + 3))
             tau_lo += dr.gather(mi.Float, table, base + 4) * length
         seen = first < dr.inf
-        if longest:
-            # An empty run between two non-empty blocks ends here: keep the longest.
-            closes = ~empty & seen & (run_end < dr.inf)
+        # An empty run between two non-empty blocks ends here: keep the longest (or the first and the last).
+        closes = ~empty & seen & (run_end < dr.inf)
+        if ends:
+            gap_first = closes & (gap_start == dr.inf)
+            gap_start = dr.select(gap_first, run_end, gap_start)
+            gap_end = dr.select(gap_first, t, gap_end)
+            last_start = dr.select(closes, run_end, last_start)
+            last_end = dr.select(closes, t, last_end)
+        else:
             longer = closes & ((t - run_end) > dr.select(gap_start < dr.inf, gap_end - gap_start, 0.0))
             gap_start = dr.select(longer, run_end, gap_start)
             gap_end = dr.select(longer, t, gap_end)
-            run_end = dr.select(~empty, dr.inf, dr.select(seen & (run_end == dr.inf), t, run_end))
+        run_end = dr.select(~empty, dr.inf, dr.select(seen & (run_end == dr.inf), t, run_end))
         first = dr.select(~empty & ~seen, t, first)
         last = dr.select(~empty, dr.maximum(t_exit, last), last)
         t = t_exit
         live &= t < t1
-    out = (first, last, gap_start, gap_end)
+    out = (first, last, gap_start, gap_end) + ((last_start, last_end) if ends else ())
     return (out + (sum_a, sum_b)) if rates else out
 
 
@@ -433,14 +443,20 @@ def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, re
     reaches it (:func:`gap_walker`): ``gap_from`` and ``gap_to`` are None and
     ``lazy`` is ``((gap_from, gap_to, s), advance)``, the walk's first state
     (the march's loop state) and its step; ``lazy`` is None otherwise. The
-    walk before the march then looks for no longest gap.
+    walk before the march then keeps the first and the last gap instead of
+    the longest (where to begin and where to stop), unless ``walked`` is given.
 
     ``walked``: the first four results of :func:`occupied_interval` when the
     caller has walked already (the error target needs the walk's sums first).
     """
     lazy = every_gap and jump_gap
-    t_first, t_last, g_start, g_end = walked if walked is not None else occupied_interval(
-        skipper, a, b, t0, t1, active, longest=not lazy)
+    runs = None
+    if walked is not None:
+        t_first, t_last, g_start, g_end = walked
+    elif lazy:
+        t_first, t_last, *runs = occupied_interval(skipper, a, b, t0, t1, active, gaps="ends")
+    else:
+        t_first, t_last, g_start, g_end = occupied_interval(skipper, a, b, t0, t1, active)
 
     def x_of(t):
         return _segment_units(t, t0, inv_dt, offset)
@@ -453,7 +469,8 @@ def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, re
     active = active & (j_lo < j_hi)
     gap_from = gap_to = None
     if lazy:
-        start, advance = gap_walker(skipper, a, b, t0, t1, inv_dt, offset, n, t_first, t_last, reverse=reverse)
+        start, advance = gap_walker(skipper, a, b, t0, t1, inv_dt, offset, n, t_first, t_last, reverse=reverse,
+                                    runs=runs)
         return j_lo, j_hi, None, None, active, (start(active), advance)
     if jump_gap:
         gap_from, gap_to, valid = _gap_visits(g_start, g_end, t0, inv_dt, offset, n, reverse)
@@ -484,25 +501,31 @@ def _gap_visits(g_start, g_end, t0, inv_dt, offset, n, reverse: bool):
     return k_from, k_to, valid
 
 
-def gap_walker(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, t_first, t_last, *, reverse: bool):
+def gap_walker(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, t_first, t_last, *, reverse: bool, runs=None):
     """Every empty gap of each ray, found lazily: ``(start, advance)`` for the march's loop.
 
     The walk of :func:`occupied_interval` (the block a nudge past s, left at its exit plane, the
     nudge's sliver covered by the block's bounds), taken in pieces as the march goes, in the
-    march's direction: front to back along ``a + s b`` from ``s = t_first``; back to front along
-    ``a + s (-b)``, s = -t from ``s = -t_last`` (the same walk on the mirrored ray). A *gap* is a
-    run of empty probes from s_a to s_b closed by a non-empty one at s_b: every point of
-    [s_a, s_b] lies in (or within the nudge of) an empty block, so the whole segments inside it,
-    by :func:`visit_range`'s rule (:func:`_gap_visits`), hold no opacity. Runs holding no whole
-    segment are passed over; the walk stops at the ray's last non-empty block (t_last, or
-    t_first back to front), past which no run is closed.
+    march's direction: front to back along ``a + s b``; back to front along ``a + s (-b)``,
+    s = -t (the same walk on the mirrored ray). A *gap* is a run of empty probes from s_a to s_b
+    closed by a non-empty one at s_b: every point of [s_a, s_b] lies in (or within the nudge
+    of) an empty block, so the whole segments inside it, by :func:`visit_range`'s rule
+    (:func:`_gap_visits`), hold no opacity. Runs holding no whole segment are passed over. Where
+    the walk stops only decides how many gaps are found, never whether a jump is exact.
+
+    ``runs``: the first and the last gap of the walk before the march (``occupied_interval(...,
+    gaps="ends")``), or None (then the walk starts at the ray's first non-empty block, t_first,
+    or its last, t_last, back to front, and stops at the other). Front to back the first gap is
+    the walk's own first, taken as it is, the walk goes on from its end, and stops after the
+    last gap's end (past it the pre-walk found no more gaps: the walk from there retraces the
+    pre-walk's steps, the same arithmetic from the same t). Back to front the first gap is the
+    walk's last, and the walk stops a nudge past the first one's start.
 
     The state is ``(gap_from, gap_to, s)``: the next jump of the visit counter (+inf: none left)
-    and where the walk stands. ``start(active)`` walks to the first gap. ``advance(i, state,
+    and where the walk stands. ``start(active)`` gives the first state. ``advance(i, state,
     active) -> (i, state)``: where the counter i has reached gap_from it jumps to gap_to, and the
     walk goes on from s to the following gap: a nested loop, one step per block (not per
-    sample), taken only by the rays that jumped; all walks of a ray together cross each of its
-    blocks between t_first and t_last about once.
+    sample), taken only by the rays that jumped.
     """
     res = skipper.res
     crossings = dr.maximum(dr.maximum(dr.abs(b[0]) * res[0], dr.abs(b[1]) * res[1]), dr.abs(b[2]) * res[2])
@@ -510,23 +533,35 @@ def gap_walker(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, t_first, t_las
     bw = -b if reverse else b
     step = skipper.for_ray(a, bw)
     s_end = -t0 if reverse else t1  # probes stay inside the interval, as the walk's do
-    s_limit = -t_first if reverse else t_last
-
+    if runs is None:
+        s_limit = -t_first if reverse else t_last
+        s_start, seed = (-t_last if reverse else t_first), None
+    else:
+        first_start, first_end, last_start, last_end = runs
+        has = first_start < dr.inf
+        if reverse:
+            s_limit, s_start, seed = nudge - first_start, -last_start, (last_start, last_end)
+        else:
+            s_limit, s_start, seed = last_end + 0.5 * nudge, first_end, (first_start, first_end)
+        s_limit, s_start = dr.select(has, s_limit, -dr.inf), dr.select(has, s_start, dr.inf)  # none: no walk
     ray = (step, a, bw, nudge, s_end, s_limit, t0, inv_dt, offset, n, reverse)
 
-    def walk(gap_from, gap_to, s, go):
-        return _walk_to_gap(ray, gap_from, gap_to, s, go)
-
     def start(active):
-        s = mi.Float(-t_last if reverse else t_first)
+        s = mi.Float(s_start)
         inf = dr.full(mi.Float, dr.inf, dr.width(s))
-        return walk(inf, inf, s, mi.Bool(active))
+        if seed is None:
+            return _walk_to_gap(ray, inf, inf, s, mi.Bool(active))
+        gap_from, gap_to, valid = _gap_visits(*seed, t0, inv_dt, offset, n, reverse)
+        valid &= seed[0] < dr.inf
+        gap_from, gap_to = dr.select(valid, gap_from, dr.inf), dr.select(valid, gap_to, dr.inf)
+        # a first gap holding no whole segment: walk on to the next one
+        return _walk_to_gap(ray, gap_from, gap_to, s, mi.Bool(active) & ~valid)
 
     def advance(i, state, active):
         gap_from, gap_to, s = state
         hit = i >= gap_from  # the counter steps by one up to gap_from (a gap never begins before the last ends)
         i = dr.select(hit & (i < gap_to), gap_to, i)
-        return i, walk(gap_from, gap_to, s, active & hit)
+        return i, _walk_to_gap(ray, gap_from, gap_to, s, active & hit)
 
     return start, advance
 
@@ -538,7 +573,7 @@ def _walk_to_gap(ray, gap_from, gap_to, s, go):
     gap_from = dr.select(go, dr.inf, gap_from)
     gap_to = dr.select(go, dr.inf, gap_to)
     run = dr.full(mi.Float, dr.inf, dr.width(s))  # where the current run of empty probes began
-    live = go & (s < s_limit)
+    live = go & (s <= s_limit)
     while live:
         empty, s_exit, _ = step(a + bw * dr.minimum(s + nudge, s_end))
         s_exit = dr.maximum(s_exit, s + nudge)
@@ -549,5 +584,5 @@ def _walk_to_gap(ray, gap_from, gap_to, s, go):
         gap_to = dr.select(found, g_to, gap_to)
         run = dr.select(empty, dr.minimum(run, s), dr.inf)
         s = s_exit
-        live &= ~found & (s < s_limit)
+        live &= ~found & (s <= s_limit)
     return gap_from, gap_to, s

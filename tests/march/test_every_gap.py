@@ -19,7 +19,7 @@ from rcq.io.scene import render
 from rcq.march.skip import Skipper
 from tests import test_gradients_skip
 from tests.conftest import grid_scene
-from tests.march import test_skip, test_volumes, test_wrap_skip
+from tests.march import test_adaptive, test_skip, test_volumes, test_wrap_skip
 
 TF = "0 0 0 0 0; 0.1 0.2 0.4 0.9 0.05; 1 1 0.8 0.3 0.3"
 SLABS = (4, 30, 52)
@@ -224,3 +224,11 @@ def test_the_gradient_through_several_gaps(monkeypatch):
         assert np.array_equal(one_off, one_every)
     scale = np.abs(grads["off"][2]).max()
     assert np.abs(grads["off"][2] - grads["every"][2]).max() <= test_gradients_skip.RTOL * scale
+
+
+@pytest.mark.parametrize("options", [{}, {"compositing": "back_to_front"}, {"accumulation_bits": 12}, {"jitter": True},
+                                     {"shading": "phong"}])
+def test_error_target_with_every_gap(monkeypatch, options):
+    # error_target walks before the march for its step: the lazy walk then starts unseeded (gap_walker).
+    monkeypatch.setattr(Skipper, "every_gap", True)
+    test_adaptive.test_skipping_changes_no_bit_with_error_target(options)
