@@ -382,13 +382,15 @@ def main(argv=None) -> int:
               f"then {med * 1e3:.1f} ms/frame = {1.0 / med:.1f} frames/s", flush=True)
         if shading == "none":
             out["timings"].append(_bricks_vs_rows(scene_of(frame), frame, args.frames, n, res))
-    # issue 19: error_target's frame time beside f = 2, and the per-sample jumps over every empty block
+    # issue 19: error_target's frame time beside f = 2, and the longest gap against the per-sample jumps over
+    # every empty block and the lazy walk over every gap (Skipper.every_gap)
     from rcq.march.skip import Skipper
 
     for label, integ in (("f=2", {}), ("error_target 1 LSB", {"error_target": 1.0 / 255.0,
                                                               "samples_per_voxel": 0.5})):
-        for per_sample in (False, True):
-            Skipper.per_sample = per_sample
+        for gaps, per_sample, every_gap in (("longest", False, False), ("per-sample", True, False),
+                                             ("lazy", False, True)):
+            Skipper.per_sample, Skipper.every_gap = per_sample, every_gap
             _, frame, first, _ = _render(args.variant, data, res, **integ)
             times = []
             for _ in range(max(3, args.frames // 2)):
@@ -397,10 +399,10 @@ def main(argv=None) -> int:
                 times.append(time.perf_counter() - t0)
             med = statistics.median(times)
             out["timings"].append({"grid": n, "image": res, "case": label, "per_sample_jumps": per_sample,
-                                   "first_frame_s": first, "frame_s": med})
-            print(f"{args.variant} {n}^3 at {res}^2, {label}, per-sample jumps {per_sample}: "
+                                   "gaps": gaps, "first_frame_s": first, "frame_s": med})
+            print(f"{args.variant} {n}^3 at {res}^2, {label}, gaps {gaps}: "
                   f"{med * 1e3:.1f} ms/frame", flush=True)
-    Skipper.per_sample = False
+    Skipper.per_sample, Skipper.every_gap = False, False
     f = _fit(args.variant, *((32, 20) if args.quick else (64, 40)))
     out["checks"].append(f)
     ok = ok and f["passed"]
