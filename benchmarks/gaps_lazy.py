@@ -1,14 +1,16 @@
 """Every empty gap, lazily (issue 19): the lazy gap walk against the longest gap alone and the per-sample jump.
 
-Three ways to skip the empty space inside each ray's occupied span, alternated in one process on the
-same scene: ``longest`` (today: the walk's longest gap), ``per-sample`` (``Skipper.per_sample``: a block
-lookup at every sample) and ``lazy`` (``Skipper.every_gap``: every gap, each found by a block walk as the
-march reaches it). post, unshaded, f = 2, 1 spp, the scaling table's empty-fraction spheres, 40 sparse
-balls, three balls along the view (several gaps per ray), the demo and the MNI scan; median of
-``--repeat`` frames per mode, the modes alternated frame by frame. The three images are asserted equal
+Ways to skip the empty space inside each ray's occupied span, alternated in one process on the same
+scene: ``longest`` (today: the walk's longest gap), ``per-sample`` (``Skipper.per_sample``: a block lookup
+at every sample), ``lazy`` (``Skipper.every_gap``: every gap, each found by a block walk as the march
+reaches it) and ``K longest`` (the ``skip_gaps`` option: the walk keeps the K longest gaps, the march jumps
+them by K compares per sample). post, unshaded, f = 2, 1 spp, the scaling table's empty-fraction spheres, 40 sparse
+balls, three balls along the view (several gaps per ray), the demo and the MNI scan; median and
+minimum of ``--repeat`` frames per mode, the modes alternated frame by frame (on a loaded machine the
+minimum is the steadier figure). The three images are asserted equal
 bit for bit.
 
-    cd benchmarks && python gaps_lazy.py --res 256 --json results-gaps-lazy.json
+    cd benchmarks && python gaps_lazy.py --res 512 --repeat 11 --json results-gaps-lazy.json
 """
 
 from __future__ import annotations
@@ -20,16 +22,23 @@ import time
 
 from common import BENCH_TF, git_rev, machine, volume_scene
 
-MODES = {"longest": {}, "per-sample": {"per_sample": True}, "lazy": {"every_gap": True}}
+MODES = {"longest": {}, "per-sample": {"per_sample": True}, "lazy": {"every_gap": True},
+         "2 longest": {"gap_count": 2}, "3 longest": {"gap_count": 3}, "4 longest": {"gap_count": 4}}
+DEFAULT_MODES = "longest,per-sample,lazy,2 longest,4 longest"
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", default="results-gaps-lazy.json")
-    ap.add_argument("--res", type=int, default=256, help="film size")
+    ap.add_argument("--res", type=int, default=512, help="film size (the scaling table's)")
     ap.add_argument("--repeat", type=int, default=5, help="frames per mode (alternated)")
+    ap.add_argument("--modes", default=DEFAULT_MODES, help="comma-separated modes (the first is the baseline): "
+                    + ", ".join(MODES))
     ap.add_argument("--only", default="", help="comma-separated scene names to run (default: all)")
     args = ap.parse_args(argv)
+    modes = [m.strip() for m in args.modes.split(",")]
+    if modes[0] != "longest" or any(m not in MODES for m in modes):
+        ap.error(f"--modes: a comma-separated list of {', '.join(MODES)}, beginning with 'longest'")
 
     import drjit as dr
     import mitsuba as mi
@@ -43,9 +52,11 @@ def main(argv=None) -> int:
     from rcq.io.scene import load_scene
     from rcq.march.skip import Skipper
 
-    def set_mode(mode):
+    def set_mode(mode, scene=None):
         Skipper.per_sample = MODES[mode].get("per_sample", False)
         Skipper.every_gap = MODES[mode].get("every_gap", False)
+        if scene is not None:
+            scene.integrator().renderer.set_options(skip_gaps=MODES[mode].get("gap_count", 1))
 
     def frame(scene):
         t0 = time.perf_counter()
@@ -59,27 +70,29 @@ def main(argv=None) -> int:
         r = scene.integrator().renderer
         r.count_samples = True
         out = {}
-        for mode in MODES:
-            set_mode(mode)
+        for mode in modes:
+            set_mode(mode, scene)
             img = np.array(mi.render(scene, spp=1))
             out[mode] = {"img": img, "msamples": float(dr.sum(r.last_steps)[0]) / 1e6, "t": []}
             frame(scene)  # the kernel compiled and warm
-        for mode in MODES:
+        for mode in modes:
             assert np.array_equal(out["longest"]["img"], out[mode]["img"]), (name, mode)
         for _ in range(args.repeat):
-            for mode in MODES:
-                set_mode(mode)
+            for mode in modes:
+                set_mode(mode, scene)
                 out[mode]["t"].append(frame(scene))
         base = out["longest"]
-        t_base = statistics.median(base["t"])
-        for mode in MODES:
+        t_base, t_base_min = statistics.median(base["t"]), min(base["t"])
+        for mode in modes:
             o = out[mode]
-            sec = statistics.median(o["t"])
-            rows.append({"scene": name, "mode": mode, "seconds": sec, "times": o["t"], "msamples": o["msamples"],
-                         "samples_ratio": o["msamples"] / base["msamples"], "time_ratio": sec / t_base})
-            print(f"{name:14s} {mode:10s}: {sec:.3f} s, {o['msamples']:.3f} M samples, "
-                  f"samples x{o['msamples'] / base['msamples']:.3f}, time x{sec / t_base:.3f}", flush=True)
-        set_mode("longest")
+            sec, fastest = statistics.median(o["t"]), min(o["t"])
+            rows.append({"scene": name, "mode": mode, "seconds": sec, "seconds_min": fastest, "times": o["t"],
+                         "msamples": o["msamples"], "samples_ratio": o["msamples"] / base["msamples"],
+                         "time_ratio": sec / t_base, "time_ratio_min": fastest / t_base_min})
+            print(f"{name:14s} {mode:10s}: median {sec:.3f} s, min {fastest:.3f} s, {o['msamples']:.3f} M samples, "
+                  f"samples x{o['msamples'] / base['msamples']:.3f}, time x{sec / t_base:.3f} "
+                  f"(min x{fastest / t_base_min:.3f})", flush=True)
+        set_mode("longest", scene)
 
     only = {s for s in args.only.split(",") if s}
 
@@ -120,7 +133,8 @@ def main(argv=None) -> int:
                                       shading="none"))
     with open(args.json, "w", encoding="utf-8") as fh:
         json.dump({"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "machine": machine(),
-                   "commit": git_rev(), "res": args.res, "repeat": args.repeat, "rows": rows}, fh, indent=2)
+                   "commit": git_rev(), "res": args.res, "repeat": args.repeat, "modes": modes, "rows": rows},
+                  fh, indent=2)
     return 0
 
 

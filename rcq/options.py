@@ -130,6 +130,11 @@ OPTIONS: tuple[Option, ...] = (
            "skip 8^3-voxel blocks where no sample can have opacity (exact bounds; a block walk before the "
            "march drops each ray's leading and trailing empty space and its longest gap): the image is bit "
            "for bit the same"),
+    Option("skip_gaps", "integer", 1,
+           "with `empty_space_skipping`: how many of each ray's longest empty gaps (runs of empty blocks between "
+           "two non-empty ones) the block walk keeps for the march to jump, 1 to 8; 1 = the longest alone. More "
+           "take fewer samples where rays cross several gaps, and cost one compare per sample each (BENCHMARKS.md, "
+           "issue 19); pre-integrated: none", lo=1, hi=8),
     Option("data_format", "string", "float32",
            "storage of the data grid: `float32`, `float16` (half the memory, 11 significant bits, magnitudes "
            "above 65504 refused) or `uint8` (a quarter; 256 levels over the data's range, 0 stays 0)",

@@ -39,6 +39,7 @@ CHANGED = {
     "alpha_encoding": ("sqrt", {"order": "pre", "storage_bits": 8, "tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}),
     "preintegration_table": (64, {}),
     "empty_space_skipping": (False, {}),
+    "skip_gaps": (3, {}),
     "data_format": ("float16", {}),
     "jitter": (True, {}),
     "shadow_samples_per_voxel": (1.0, {}),

@@ -38,7 +38,7 @@ import mitsuba as mi
 from rcq.march import segments
 from rcq.march.adaptive import F_MAX, step_length
 from rcq.march.intervals import local_ray
-from rcq.march.skip import Skipper, occupied_interval, visit_range
+from rcq.march.skip import Skipper, jump_gaps, occupied_interval, visit_range
 from rcq.optics.opacity import neg_log1m, segment_opacity_f64
 from rcq.options import RaycastOptions
 from rcq.volume.grid import Grid
@@ -175,7 +175,8 @@ def _step(plan: MarchPlan, a, b, t0, t1, active):
     h, opts = plan.grid.voxel_length, plan.opts
     if plan.skipper is None or plan.skipper.rates is None:
         return dr.opaque(mi.Float, h / opts.samples_per_voxel), dr.opaque(mi.Float, opts.samples_per_voxel / h), None
-    *walked, sum_a, sum_b = occupied_interval(plan.skipper, a, b, t0, t1, active, rates=True)
+    *walked, sum_a, sum_b = occupied_interval(plan.skipper, a, b, t0, t1, active, rates=True,
+                                              count=opts.skip_gaps)
     dt = step_length(sum_a, sum_b, dr.opaque(mi.Float, opts.error_target), dr.opaque(mi.Float, h / F_MAX),
                      dr.opaque(mi.Float, h / opts.samples_per_voxel), xp=dr)
     return dt, dr.rcp(dt), walked
@@ -228,7 +229,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
         # pre-integrated segments carry their end value: no jumps
         j_lo, j_hi, gap_from, gap_to, active, walker = visit_range(
             plan.skipper, a, b, t0, t1, inv_dt, offset, n, active, reverse=reverse,
-            jump_gap=table_lookup is None, walked=walked, every_gap=plan.skipper.every_gap)
+            jump_gap=table_lookup is None, walked=walked, every_gap=plan.skipper.every_gap, count=opts.skip_gaps)
         if walker is not None:
             lazy, advance = walker
 
@@ -276,7 +277,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             # the next visit's counter, as the loop's end would step it (and then takes it from here)
             i_next = i + 1.0
             if gap_from is not None:
-                i_next = dr.select(i_next == gap_from, gap_to, i_next)
+                i_next = jump_gaps(i_next, gap_from, gap_to)
             if advance is not None:
                 i_next, lazy = advance(i_next, lazy, active)
             if jump is not None:
@@ -299,7 +300,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
         else:
             i += 1.0
             if gap_from is not None:
-                i = dr.select(i == gap_from, gap_to, i)
+                i = jump_gaps(i, gap_from, gap_to)
             if advance is not None:
                 i, lazy = advance(i, lazy, active)
             if jump is not None:

@@ -22,10 +22,26 @@ block take no sample at all; :func:`visit_range` turns those times into the
 range of segment indices the march visits. The block flags are rebuilt with the TF or the data; the data's per-block
 bounds, which do not depend on the TF, are computed once per grid.
 
-:meth:`Skipper.jumper` would also jump, at every sample, over the rest of
-an empty block that the next segment begins in (every empty gap, not only
-the longest); it is measured and off (:attr:`Skipper.per_sample`: it saved
-1 to 9 % of the samples and cost more time than that). With
+**Every gap.** Three ways to jump more than the longest gap, all exact by
+the same rule (a gap's whole segments, :func:`_gap_visits`), measured in
+BENCHMARKS.md (issue 19):
+
+* ``skip_gaps`` K (an option, 1 by default): the walk keeps each ray's K
+  longest gaps (:func:`_keep_longest`), the march jumps them by K compares
+  per sample (:func:`jump_gaps`); K = 1 is the longest gap alone.
+* :attr:`Skipper.every_gap` (off): every gap, found lazily as Open VKL's
+  interval iterators do: the march keeps the next gap in its loop state and,
+  on reaching it, walks the blocks on to the one after
+  (:func:`gap_walker`; a nested loop, per block, not per sample).
+* :meth:`Skipper.jumper` (off, :attr:`Skipper.per_sample`): at every
+  sample, a jump over the rest of the empty block the next segment begins in.
+
+K = 4 takes the samples the lazy walk takes on every scene measured, in
+less time (the nested walk runs for a whole SIMD packet whenever one of its
+rays jumps); the per-sample jump takes slightly fewer samples on
+block-aligned gaps (its probe a nudge into a segment also drops the segment
+that begins within the nudge before an empty block) and more where a gap
+spans several blocks (it stops at each block's face), and costs most. With
 ``error_target`` the same walk also sums each ray's error bound
 (:mod:`rcq.march.adaptive`); its steps do not depend on the flags, so the
 sums, and the step, are the same with skipping on or off.
@@ -36,8 +52,9 @@ so a block is empty for ``preintegrated`` when its largest value lies below
 the table's zero corner: the largest k with a zero opacity in every entry
 (i, j <= k), less one entry for the interpolation (:func:`_zero_corner`).
 Only the leading and trailing empty space is dropped there (a jump over a
-gap would break the carried end value; the per-sample jump is off there
-too: handling it would take one more lookup after each jump).
+gap would break the carried end value; ``skip_gaps``, the lazy walk and the
+per-sample jump are off there too: handling a jump would take one more
+lookup after it).
 """
 
 from __future__ import annotations
@@ -341,7 +358,8 @@ class Skipper:
 
 
 @dr.syntax
-def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = False, gaps: str = "longest"):
+def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = False, gaps: str = "longest",
+                      count: int = 1):
     """Where each ray's non-empty blocks begin and end, and its largest gap between them.
 
     Returns ``(t_first, t_last, gap_start, gap_end)``: the ray enters its
@@ -367,6 +385,9 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
     (:mod:`rcq.march.adaptive`). The walk's steps do not depend on the
     flags, so the sums are the same with skipping on or off.
 
+    ``count`` K > 1 (the ``skip_gaps`` option): the K longest gaps instead, longest first:
+    ``gap_start`` and ``gap_end`` are tuples of K (+inf in slots without one).
+
     ``gaps="ends"`` (for the lazy walk of :func:`gap_walker`): instead of the
     longest gap, the first and the last run of empty blocks between two
     non-empty ones, ``(t_first, t_last, first_start, first_end, last_start,
@@ -380,8 +401,12 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
     t = mi.Float(t0)
     first = dr.full(mi.Float, dr.inf, width)
     last = dr.full(mi.Float, -dr.inf, width)
+    count = 1 if gaps == "ends" else count
     gap_start = dr.full(mi.Float, dr.inf, width)
     gap_end = dr.full(mi.Float, dr.inf, width)
+    if count > 1:
+        gap_start = tuple(dr.full(mi.Float, dr.inf, width) for _ in range(count))
+        gap_end = tuple(dr.full(mi.Float, dr.inf, width) for _ in range(count))
     run_end = dr.full(mi.Float, dr.inf, width)  # where the current run of empty blocks began
     ends = gaps == "ends"
     last_start = last_end = dr.full(mi.Float, dr.inf, width) if ends else None
@@ -411,6 +436,8 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
             gap_end = dr.select(gap_first, t, gap_end)
             last_start = dr.select(closes, run_end, last_start)
             last_end = dr.select(closes, t, last_end)
+        elif count > 1:
+            gap_start, gap_end = _keep_longest(gap_start, gap_end, closes, run_end, t)
         else:
             longer = closes & ((t - run_end) > dr.select(gap_start < dr.inf, gap_end - gap_start, 0.0))
             gap_start = dr.select(longer, run_end, gap_start)
@@ -424,8 +451,37 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
     return (out + (sum_a, sum_b)) if rates else out
 
 
+def _keep_longest(starts, ends, closes, run_start, t):
+    """The K longest runs so far, longest first, with the run [run_start, t] where it ``closes``: an
+    insertion into the sorted slots (a run longer than slot k moves slot k down), strictly longer as
+    :func:`occupied_interval`'s one gap (K = 1 is that rule)."""
+    length = t - run_start
+    better = [closes & (length > dr.select(s < dr.inf, e - s, 0.0)) for s, e in zip(starts, ends, strict=True)]
+    new_s, new_e = [], []
+    for k in range(len(starts)):
+        s = dr.select(better[k], run_start, starts[k])
+        e = dr.select(better[k], t, ends[k])
+        if k > 0:  # better is monotone in k: slot k - 1 beaten too, so slot k takes its old value
+            s = dr.select(better[k - 1], starts[k - 1], s)
+            e = dr.select(better[k - 1], ends[k - 1], e)
+        new_s.append(s)
+        new_e.append(e)
+    return tuple(new_s), tuple(new_e)
+
+
+def jump_gaps(i, gap_from, gap_to):
+    """The visit counter past the gap it has reached: ``gap_from``/``gap_to`` one gap's, or tuples of
+    K (the ``skip_gaps`` option); a jump never lands on another gap's start (a non-empty block lies
+    between two gaps, so the next one's first segment is at least one past the last one's end)."""
+    if isinstance(gap_from, tuple):
+        for g_from, g_to in zip(gap_from, gap_to, strict=True):
+            i = dr.select(i == g_from, g_to, i)
+        return i
+    return dr.select(i == gap_from, gap_to, i)
+
+
 def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, reverse: bool, jump_gap: bool,
-                walked=None, every_gap: bool = False):
+                walked=None, every_gap: bool = False, count: int = 1):
     """The segments the march visits: ``(j_lo, j_hi, gap_from, gap_to, active, lazy)``.
 
     Segment j (:mod:`rcq.march.segments`) spans ``[t0 - offset + j dt, + dt]``
@@ -456,7 +512,7 @@ def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, re
     elif lazy:
         t_first, t_last, *runs = occupied_interval(skipper, a, b, t0, t1, active, gaps="ends")
     else:
-        t_first, t_last, g_start, g_end = occupied_interval(skipper, a, b, t0, t1, active)
+        t_first, t_last, g_start, g_end = occupied_interval(skipper, a, b, t0, t1, active, count=count)
 
     def x_of(t):
         return _segment_units(t, t0, inv_dt, offset)
@@ -473,10 +529,14 @@ def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, re
                                     runs=runs)
         return j_lo, j_hi, None, None, active, (start(active), advance)
     if jump_gap:
-        gap_from, gap_to, valid = _gap_visits(g_start, g_end, t0, inv_dt, offset, n, reverse)
-        valid &= g_start < dr.inf
-        gap_from = dr.select(valid, gap_from, -1.0)
-        gap_to = dr.select(valid, gap_to, -1.0)
+        many = isinstance(g_start, tuple)
+        gap_from, gap_to = [], []
+        for g_s, g_e in zip(*((g_start, g_end) if many else ((g_start,), (g_end,))), strict=True):
+            g_from, g_to, valid = _gap_visits(g_s, g_e, t0, inv_dt, offset, n, reverse)
+            valid &= g_s < dr.inf
+            gap_from.append(dr.select(valid, g_from, -1.0))
+            gap_to.append(dr.select(valid, g_to, -1.0))
+        gap_from, gap_to = (tuple(gap_from), tuple(gap_to)) if many else (gap_from[0], gap_to[0])
     return j_lo, j_hi, gap_from, gap_to, active, None
 
 

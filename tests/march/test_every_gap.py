@@ -1,5 +1,6 @@
-"""Every empty gap, found lazily (rcq.march.skip.gap_walker, ``Skipper.every_gap``): the same image bit for bit
-as skipping off, and fewer samples than the walk's longest gap alone.
+"""Every empty gap, found lazily (rcq.march.skip.gap_walker, ``Skipper.every_gap``), and the walk's K longest
+gaps (the ``skip_gaps`` option): the same image bit for bit as skipping off, and fewer samples than the walk's
+longest gap alone.
 
 The scene: three slabs of random values across the view (z), each 6 voxels thick, with empty blocks between.
 Blocks of 8 along z read one voxel beyond their ends, so the slabs at z 4..9, 30..35 and 52..57 make blocks
@@ -44,11 +45,11 @@ def _scene(data, integrator, scale=1.0, light=False, albedo=0.0):
     return mi.load_dict(d)
 
 
-def _render(scene, skip, monkeypatch, every_gap=False, per_sample=False):
+def _render(scene, skip, monkeypatch, every_gap=False, per_sample=False, gap_count=1):
     monkeypatch.setattr(Skipper, "every_gap", every_gap)
     monkeypatch.setattr(Skipper, "per_sample", per_sample)
     r = scene.integrator().renderer
-    r.set_options(empty_space_skipping=skip)
+    r.set_options(empty_space_skipping=skip, skip_gaps=gap_count)
     r.count_samples = True
     img = render(scene, seed=2)
     return img, float(dr.sum(r.last_steps)[0])
@@ -84,7 +85,9 @@ def test_every_gap_changes_no_bit_and_takes_fewer_samples(rng, monkeypatch, case
     off, n_off = _render(scene, False, monkeypatch)
     longest, n_longest = _render(scene, True, monkeypatch)
     every, n_every = _render(scene, True, monkeypatch, every_gap=True)
-    assert np.array_equal(off, longest) and np.array_equal(off, every)
+    two, n_two = _render(scene, True, monkeypatch, gap_count=2)  # the walk's two longest gaps: both
+    assert np.array_equal(off, longest) and np.array_equal(off, every) and np.array_equal(off, two)
+    assert n_two == n_every  # the same gaps by the same rule
     assert float(np.abs(off).max()) > 0.0
     # Of the 8 blocks along z the longest gap leaves 7 to march, every gap 6: 6/7 of the samples,
     # plus the segments at the gaps' edges that straddle a block face (a segment is jumped only when
@@ -132,6 +135,13 @@ def test_many_gaps_per_ray_with_a_rotated_view(rng, monkeypatch):
         every, n_every = _render(scene, True, monkeypatch, every_gap=True)
         assert np.array_equal(off, longest) and np.array_equal(off, every), options
         assert n_every < 0.9 * n_longest, options
+        counts = [n_longest]
+        for k in (2, 3, 4):  # the k longest: four gaps per ray, so k = 4 takes what the lazy walk takes
+            img, n_k = _render(scene, True, monkeypatch, gap_count=k)
+            assert np.array_equal(off, img), (options, k)
+            counts.append(n_k)
+        assert counts == sorted(counts, reverse=True) and counts[1] < counts[0], (options, counts)
+        assert counts[3] <= n_every, (options, counts, n_every)
 
 
 def test_a_wrong_gap_changes_the_image(rng, monkeypatch):
@@ -158,8 +168,9 @@ def test_a_wrong_gap_changes_the_image(rng, monkeypatch):
     scene.integrator().renderer.caches["skip"].clear()
     longest, _ = _render(scene, True, monkeypatch)
     every, _ = _render(scene, True, monkeypatch, every_gap=True)
+    two, _ = _render(scene, True, monkeypatch, gap_count=2)
     assert np.array_equal(off, longest)  # the wrong block is not in the longest gap
-    assert not np.array_equal(off, every)
+    assert not np.array_equal(off, every) and not np.array_equal(off, two)
 
 
 # The existing skipping tests, again with every gap on.
@@ -232,3 +243,27 @@ def test_error_target_with_every_gap(monkeypatch, options):
     # error_target walks before the march for its step: the lazy walk then starts unseeded (gap_walker).
     monkeypatch.setattr(Skipper, "every_gap", True)
     test_adaptive.test_skipping_changes_no_bit_with_error_target(options)
+
+
+@pytest.mark.parametrize("wrap", ["repeat", "mirror"])
+@pytest.mark.parametrize("case", ["physical", "post", "post, back to front, jitter", "post, fixed point"])
+def test_wrap_skipping_with_three_gaps_kept(rng, monkeypatch, wrap, case):
+    monkeypatch.setitem(test_wrap_skip.CASES, case, {**test_wrap_skip.CASES[case], "skip_gaps": 3})
+    test_wrap_skip.test_skipping_changes_no_bit_under_wrap(rng, wrap, case)
+
+
+@pytest.mark.parametrize("case", test_gradients_skip.CASES[:3], ids=[test_gradients_skip._id(c)
+                                                                   for c in test_gradients_skip.CASES[:3]])
+def test_gradients_with_three_gaps_kept(case):
+    integrator, light, key = case
+    test_gradients_skip.test_kept_skipping_gives_the_gradient_without_skipping(
+        ({**integrator, "skip_gaps": 3}, light, key))
+
+
+@pytest.mark.parametrize("bad", [0, 9, -1, "two", 1.5])
+def test_skip_gaps_refuses_what_it_cannot_keep(bad):
+    from rcq.errors import OptionError
+    from rcq.options import RaycastOptions
+
+    with pytest.raises(OptionError, match="skip_gaps"):
+        RaycastOptions(skip_gaps=bad)
