@@ -383,15 +383,15 @@ def main(argv=None) -> int:
         if shading == "none":
             out["timings"].append(_bricks_vs_rows(scene_of(frame), frame, args.frames, n, res))
     # issue 19: error_target's frame time beside f = 2, and the longest gap against the per-sample jumps over
-    # every empty block and the lazy walk over every gap (Skipper.every_gap)
+    # every empty block, the lazy walk over every gap (Skipper.every_gap) and the 4 longest (skip_gaps=4)
     from rcq.march.skip import Skipper
 
     for label, integ in (("f=2", {}), ("error_target 1 LSB", {"error_target": 1.0 / 255.0,
                                                               "samples_per_voxel": 0.5})):
-        for gaps, per_sample, every_gap in (("longest", False, False), ("per-sample", True, False),
-                                             ("lazy", False, True)):
+        for gaps, per_sample, every_gap, k in (("longest", False, False, 1), ("per-sample", True, False, 1),
+                                                ("lazy", False, True, 1), ("4 longest", False, False, 4)):
             Skipper.per_sample, Skipper.every_gap = per_sample, every_gap
-            _, frame, first, _ = _render(args.variant, data, res, **integ)
+            _, frame, first, _ = _render(args.variant, data, res, skip_gaps=k, **integ)
             times = []
             for _ in range(max(3, args.frames // 2)):
                 t0 = time.perf_counter()

@@ -267,3 +267,20 @@ def test_skip_gaps_refuses_what_it_cannot_keep(bad):
 
     with pytest.raises(OptionError, match="skip_gaps"):
         RaycastOptions(skip_gaps=bad)
+
+
+@pytest.mark.parametrize("options", [{"skip_gaps": 3}, {"skip_gaps": 3, "compositing": "back_to_front"},
+                                     {"skip_gaps": 2, "accumulation_bits": 12}])
+def test_error_target_with_several_gaps_kept(options):
+    # error_target's walk keeps the K longest gaps for the march (the walk that sums the bound).
+    test_adaptive.test_skipping_changes_no_bit_with_error_target(options)
+
+
+@pytest.mark.parametrize("d", [
+    {"order": "post", "options": {"skip_gaps": 4}},
+    {"order": "pre", "options": {"skip_gaps": 2, "interpolation": "goss", "compositing": "back_to_front"}},
+    {"order": "post", "options": {"skip_gaps": 3, "jitter": True, "accumulation_bits": 12}},
+    {"order": "preintegrated", "options": {"skip_gaps": 3}},  # leading and trailing space only
+])
+def test_iso_skipping_with_several_gaps_kept(d):
+    test_skip.test_skipping_changes_no_bit(d)
