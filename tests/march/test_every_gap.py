@@ -284,3 +284,16 @@ def test_error_target_with_several_gaps_kept(options):
 ])
 def test_iso_skipping_with_several_gaps_kept(d):
     test_skip.test_skipping_changes_no_bit(d)
+
+
+@pytest.mark.parametrize("options", [{"skip_gaps": 2}, {"skip_gaps": 2, "compositing": "back_to_front"},
+                                     {"skip_gaps": 3, "jitter": True},
+                                     {"skip_gaps": 2, "samples_per_voxel": 1.0, "accumulation_bits": 12}])
+def test_tight_bounds_with_several_gaps_kept(rng, options):
+    test_skip.test_walk_and_gap_bounds_are_tight_enough(rng, options)
+
+
+@pytest.mark.parametrize("options", [{"skip_gaps": 3}, {"skip_gaps": 3, "compositing": "back_to_front"},
+                                     {"skip_gaps": 2, "order": "pre"}])
+def test_two_volumes_with_several_gaps_kept(options):
+    test_volumes.test_skipping_changes_no_bit_with_two_volumes(options)
