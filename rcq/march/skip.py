@@ -251,7 +251,10 @@ class Skipper:
     per_sample = False
 
     #: jump every empty gap inside the occupied span, each found by a walk over the blocks as the
-    #: march reaches it (:func:`gap_walker`), instead of the walk's longest gap alone
+    #: march reaches it (:func:`gap_walker`), instead of the walk's longest gap alone. Off: it took
+    #: 0.3 to 18 % fewer samples and 1.04 to 1.23 times the time on the scaling spheres, sparse
+    #: balls, the demo and the MNI scan; ``skip_gaps=4`` takes the same samples for less
+    #: (BENCHMARKS.md, "Every empty gap, lazily").
     every_gap = False
 
     def jumper(self, a, b, t0, t1, inv_dt, offset, n, *, reverse: bool):
