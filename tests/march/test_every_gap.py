@@ -20,7 +20,7 @@ from rcq.io.scene import render
 from rcq.march.skip import Skipper
 from tests import test_gradients_skip
 from tests.conftest import grid_scene
-from tests.march import test_adaptive, test_skip, test_volumes, test_wrap_skip
+from tests.march import test_adaptive, test_extent, test_skip, test_volumes, test_wrap_skip
 
 TF = "0 0 0 0 0; 0.1 0.2 0.4 0.9 0.05; 1 1 0.8 0.3 0.3"
 SLABS = (4, 30, 52)
@@ -297,3 +297,15 @@ def test_tight_bounds_with_several_gaps_kept(rng, options):
                                      {"skip_gaps": 2, "order": "pre"}])
 def test_two_volumes_with_several_gaps_kept(options):
     test_volumes.test_skipping_changes_no_bit_with_two_volumes(options)
+
+
+@pytest.mark.parametrize("case", ["sphere in a larger grid", "torus mesh"])
+@pytest.mark.parametrize("mode", ["lazy", "3 longest"])
+def test_general_path_with_every_gap(tmp_path, monkeypatch, case, mode):
+    # the medium in pieces along each ray (a torus: two), each piece marched with its own walk
+    if mode == "lazy":
+        monkeypatch.setattr(Skipper, "every_gap", True)
+    else:
+        monkeypatch.setattr(test_extent, "_scene", lambda integrator, _s=test_extent._scene, **kw: _s(
+            integrator={**integrator, "skip_gaps": 3}, **kw))
+    test_extent.test_skipping_stays_exact_on_the_general_path(tmp_path, case)
