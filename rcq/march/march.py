@@ -221,9 +221,10 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
                                   classify is not None and corrected) if comp.uses_alpha else None
 
     # Segments to visit: j_lo <= j < j_hi, less a gap that the visit order i
-    # (j = i front to back, n - 1 - i back to front) jumps from gap_from to gap_to.
-    # With Skipper.every_gap, every gap instead, found as the counter reaches it: ``lazy`` is the
-    # walk's state (loop state) and ``advance`` its step (rcq.march.skip.gap_walker).
+    # (j = i front to back, n - 1 - i back to front) jumps from gap_from to gap_to (skip_gaps K > 1:
+    # K gaps, tuples of K; rcq.march.skip.jump_gaps). With Skipper.every_gap, every gap instead, found
+    # as the counter reaches it: ``lazy`` is the walk's state (loop state) and ``advance`` its step
+    # (rcq.march.skip.gap_walker).
     j_lo, j_hi, gap_from, gap_to, lazy, advance = mi.Float(0.0), n, None, None, None, None
     if plan.skipper is not None and plan.skipper.skips:
         # pre-integrated segments carry their end value: no jumps
