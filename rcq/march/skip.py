@@ -22,10 +22,26 @@ block take no sample at all; :func:`visit_range` turns those times into the
 range of segment indices the march visits. The block flags are rebuilt with the TF or the data; the data's per-block
 bounds, which do not depend on the TF, are computed once per grid.
 
-:meth:`Skipper.jumper` would also jump, at every sample, over the rest of
-an empty block that the next segment begins in (every empty gap, not only
-the longest); it is measured and off (:attr:`Skipper.per_sample`: it saved
-1 to 9 % of the samples and cost more time than that). With
+**Every gap.** Three ways to jump more than the longest gap, all exact by
+the same rule (a gap's whole segments, :func:`_gap_visits`), measured in
+BENCHMARKS.md (issue 19):
+
+* ``skip_gaps`` K (an option, 1 by default): the walk keeps each ray's K
+  longest gaps (:func:`_keep_longest`), the march jumps them by K compares
+  per sample (:func:`jump_gaps`); K = 1 is the longest gap alone.
+* :attr:`Skipper.every_gap` (off): every gap, found lazily as Open VKL's
+  interval iterators do: the march keeps the next gap in its loop state and,
+  on reaching it, walks the blocks on to the one after
+  (:func:`gap_walker`; a nested loop, per block, not per sample).
+* :meth:`Skipper.jumper` (off, :attr:`Skipper.per_sample`): at every
+  sample, a jump over the rest of the empty block the next segment begins in.
+
+K = 4 takes the samples the lazy walk takes on every scene measured, in
+less time (the nested walk runs for a whole SIMD packet whenever one of its
+rays jumps); the per-sample jump takes slightly fewer samples on
+block-aligned gaps (its probe a nudge into a segment also drops the segment
+that begins within the nudge before an empty block) and more where a gap
+spans several blocks (it stops at each block's face), and costs most. With
 ``error_target`` the same walk also sums each ray's error bound
 (:mod:`rcq.march.adaptive`); its steps do not depend on the flags, so the
 sums, and the step, are the same with skipping on or off.
@@ -36,8 +52,9 @@ so a block is empty for ``preintegrated`` when its largest value lies below
 the table's zero corner: the largest k with a zero opacity in every entry
 (i, j <= k), less one entry for the interpolation (:func:`_zero_corner`).
 Only the leading and trailing empty space is dropped there (a jump over a
-gap would break the carried end value; the per-sample jump is off there
-too: handling it would take one more lookup after each jump).
+gap would break the carried end value; ``skip_gaps``, the lazy walk and the
+per-sample jump are off there too: handling a jump would take one more
+lookup after it).
 """
 
 from __future__ import annotations
@@ -233,6 +250,13 @@ class Skipper:
     #: samples and cost 3 to 25 % more time (its block lookup at every sample; BENCHMARKS.md).
     per_sample = False
 
+    #: jump every empty gap inside the occupied span, each found by a walk over the blocks as the
+    #: march reaches it (:func:`gap_walker`), instead of the walk's longest gap alone. Off: it took
+    #: 0.3 to 18 % fewer samples and 1.04 to 1.23 times the time on the scaling spheres, sparse
+    #: balls, the demo and the MNI scan; ``skip_gaps=4`` takes the same samples for less
+    #: (BENCHMARKS.md, "Every empty gap, lazily").
+    every_gap = False
+
     def jumper(self, a, b, t0, t1, inv_dt, offset, n, *, reverse: bool):
         """A callable ``jump(i) -> i``: the visit counter past the segments that lie wholly in the
         empty block where segment i begins (in the march's direction), or ``i`` itself.
@@ -337,7 +361,8 @@ class Skipper:
 
 
 @dr.syntax
-def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = False):
+def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = False, gaps: str = "longest",
+                      count: int = 1):
     """Where each ray's non-empty blocks begin and end, and its largest gap between them.
 
     Returns ``(t_first, t_last, gap_start, gap_end)``: the ray enters its
@@ -362,6 +387,14 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
     blocks before): the ray's error bound is ``A l^2 + B l`` at step l
     (:mod:`rcq.march.adaptive`). The walk's steps do not depend on the
     flags, so the sums are the same with skipping on or off.
+
+    ``count`` K > 1 (the ``skip_gaps`` option): the K longest gaps instead, longest first:
+    ``gap_start`` and ``gap_end`` are tuples of K (+inf in slots without one).
+
+    ``gaps="ends"`` (for the lazy walk of :func:`gap_walker`): instead of the
+    longest gap, the first and the last run of empty blocks between two
+    non-empty ones, ``(t_first, t_last, first_start, first_end, last_start,
+    last_end)`` (+inf where there is none; the same run where there is one).
     """
     step = skipper.for_ray(a, b)
     res = skipper.res
@@ -371,9 +404,15 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
     t = mi.Float(t0)
     first = dr.full(mi.Float, dr.inf, width)
     last = dr.full(mi.Float, -dr.inf, width)
+    count = 1 if gaps == "ends" else count
     gap_start = dr.full(mi.Float, dr.inf, width)
     gap_end = dr.full(mi.Float, dr.inf, width)
+    if count > 1:
+        gap_start = tuple(dr.full(mi.Float, dr.inf, width) for _ in range(count))
+        gap_end = tuple(dr.full(mi.Float, dr.inf, width) for _ in range(count))
     run_end = dr.full(mi.Float, dr.inf, width)  # where the current run of empty blocks began
+    ends = gaps == "ends"
+    last_start = last_end = dr.full(mi.Float, dr.inf, width) if ends else None
     sum_a = dr.zeros(mi.Float, width)
     sum_b = dr.zeros(mi.Float, width)
     tau_lo = dr.zeros(mi.Float, width)
@@ -392,23 +431,61 @@ def occupied_interval(skipper: "Skipper", a, b, t0, t1, active, rates: bool = Fa
             sum_b += w * dr.fma(dr.gather(mi.Float, table, base + 2), length, dr.gather(mi.Float, table, base + 3))
             tau_lo += dr.gather(mi.Float, table, base + 4) * length
         seen = first < dr.inf
-        # An empty run between two non-empty blocks ends here: keep the longest.
+        # An empty run between two non-empty blocks ends here: keep the longest (or the first and the last).
         closes = ~empty & seen & (run_end < dr.inf)
-        longer = closes & ((t - run_end) > dr.select(gap_start < dr.inf, gap_end - gap_start, 0.0))
-        gap_start = dr.select(longer, run_end, gap_start)
-        gap_end = dr.select(longer, t, gap_end)
+        if ends:
+            gap_first = closes & (gap_start == dr.inf)
+            gap_start = dr.select(gap_first, run_end, gap_start)
+            gap_end = dr.select(gap_first, t, gap_end)
+            last_start = dr.select(closes, run_end, last_start)
+            last_end = dr.select(closes, t, last_end)
+        elif count > 1:
+            gap_start, gap_end = _keep_longest(gap_start, gap_end, closes, run_end, t)
+        else:
+            longer = closes & ((t - run_end) > dr.select(gap_start < dr.inf, gap_end - gap_start, 0.0))
+            gap_start = dr.select(longer, run_end, gap_start)
+            gap_end = dr.select(longer, t, gap_end)
         run_end = dr.select(~empty, dr.inf, dr.select(seen & (run_end == dr.inf), t, run_end))
         first = dr.select(~empty & ~seen, t, first)
         last = dr.select(~empty, dr.maximum(t_exit, last), last)
         t = t_exit
         live &= t < t1
-    out = (first, last, gap_start, gap_end)
+    out = (first, last, gap_start, gap_end) + ((last_start, last_end) if ends else ())
     return (out + (sum_a, sum_b)) if rates else out
 
 
+def _keep_longest(starts, ends, closes, run_start, t):
+    """The K longest runs so far, longest first, with the run [run_start, t] where it ``closes``: an
+    insertion into the sorted slots (a run longer than slot k moves slot k down), strictly longer as
+    :func:`occupied_interval`'s one gap (K = 1 is that rule)."""
+    length = t - run_start
+    better = [closes & (length > dr.select(s < dr.inf, e - s, 0.0)) for s, e in zip(starts, ends, strict=True)]
+    new_s, new_e = [], []
+    for k in range(len(starts)):
+        s = dr.select(better[k], run_start, starts[k])
+        e = dr.select(better[k], t, ends[k])
+        if k > 0:  # better is monotone in k: slot k - 1 beaten too, so slot k takes its old value
+            s = dr.select(better[k - 1], starts[k - 1], s)
+            e = dr.select(better[k - 1], ends[k - 1], e)
+        new_s.append(s)
+        new_e.append(e)
+    return tuple(new_s), tuple(new_e)
+
+
+def jump_gaps(i, gap_from, gap_to):
+    """The visit counter past the gap it has reached: ``gap_from``/``gap_to`` one gap's, or tuples of
+    K (the ``skip_gaps`` option); a jump never lands on another gap's start (a non-empty block lies
+    between two gaps, so the next one's first segment is at least one past the last one's end)."""
+    if isinstance(gap_from, tuple):
+        for g_from, g_to in zip(gap_from, gap_to, strict=True):
+            i = dr.select(i == g_from, g_to, i)
+        return i
+    return dr.select(i == gap_from, gap_to, i)
+
+
 def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, reverse: bool, jump_gap: bool,
-                walked=None):
-    """The segments the march visits: ``(j_lo, j_hi, gap_from, gap_to, active)``.
+                walked=None, every_gap: bool = False, count: int = 1):
+    """The segments the march visits: ``(j_lo, j_hi, gap_from, gap_to, active, lazy)``.
 
     Segment j (:mod:`rcq.march.segments`) spans ``[t0 - offset + j dt, + dt]``
     (``inv_dt`` = 1 / dt);
@@ -421,15 +498,27 @@ def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, re
     margin ``1e-6 |x| + 0.01`` moves every bound by more than that towards
     visiting more, so no segment that holds opacity is dropped.
 
+    ``every_gap`` (with ``jump_gap``): every gap, found lazily as the march
+    reaches it (:func:`gap_walker`): ``gap_from`` and ``gap_to`` are None and
+    ``lazy`` is ``((gap_from, gap_to, s), advance)``, the walk's first state
+    (the march's loop state) and its step; ``lazy`` is None otherwise. The
+    walk before the march then keeps the first and the last gap instead of
+    the longest (where to begin and where to stop), unless ``walked`` is given.
+
     ``walked``: the first four results of :func:`occupied_interval` when the
     caller has walked already (the error target needs the walk's sums first).
     """
-    t_first, t_last, g_start, g_end = walked if walked is not None else occupied_interval(
-        skipper, a, b, t0, t1, active)
+    lazy = every_gap and jump_gap
+    runs = None
+    if walked is not None:
+        t_first, t_last, g_start, g_end = walked
+    elif lazy:
+        t_first, t_last, *runs = occupied_interval(skipper, a, b, t0, t1, active, gaps="ends")
+    else:
+        t_first, t_last, g_start, g_end = occupied_interval(skipper, a, b, t0, t1, active, count=count)
 
     def x_of(t):
-        x = (t - t0 + offset) * inv_dt
-        return x, dr.fma(dr.abs(x), 1e-6, 0.01)
+        return _segment_units(t, t0, inv_dt, offset)
 
     x, m = x_of(t_first)
     found = t_first < dr.inf
@@ -438,12 +527,125 @@ def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, re
     j_hi = dr.select(found, dr.minimum(dr.floor(x + m) + 1.0, n), 0.0)
     active = active & (j_lo < j_hi)
     gap_from = gap_to = None
+    if lazy:
+        start, advance = gap_walker(skipper, a, b, t0, t1, inv_dt, offset, n, t_first, t_last, reverse=reverse,
+                                    runs=runs)
+        return j_lo, j_hi, None, None, active, (start(active), advance)
     if jump_gap:
-        x, m = x_of(g_start)
-        k_from = dr.ceil(x + m)  # the first segment that starts in the gap
-        x, m = x_of(g_end)
-        k_to = dr.floor(x - m)  # segments below it end in the gap
-        valid = (g_start < dr.inf) & (k_to > k_from)
-        gap_from = dr.select(valid, (n - k_to) if reverse else k_from, -1.0)
-        gap_to = dr.select(valid, (n - k_from) if reverse else k_to, -1.0)
-    return j_lo, j_hi, gap_from, gap_to, active
+        many = isinstance(g_start, tuple)
+        gap_from, gap_to = [], []
+        for g_s, g_e in zip(*((g_start, g_end) if many else ((g_start,), (g_end,))), strict=True):
+            g_from, g_to, valid = _gap_visits(g_s, g_e, t0, inv_dt, offset, n, reverse)
+            valid &= g_s < dr.inf
+            gap_from.append(dr.select(valid, g_from, -1.0))
+            gap_to.append(dr.select(valid, g_to, -1.0))
+        gap_from, gap_to = (tuple(gap_from), tuple(gap_to)) if many else (gap_from[0], gap_to[0])
+    return j_lo, j_hi, gap_from, gap_to, active, None
+
+
+def _segment_units(t, t0, inv_dt, offset):
+    """``(x, m)``: time t in segment units (segment j spans [j, j + 1]) and the margin for its rounding
+    (:func:`visit_range`)."""
+    x = (t - t0 + offset) * inv_dt
+    return x, dr.fma(dr.abs(x), 1e-6, 0.01)
+
+
+def _gap_visits(g_start, g_end, t0, inv_dt, offset, n, reverse: bool):
+    """``(gap_from, gap_to, valid)``: the visit counter's jump over the whole segments inside the empty
+    time span [g_start, g_end] (:func:`visit_range`'s rule, with its margin towards visiting more);
+    ``valid``: at least one segment lies inside."""
+    x, m = _segment_units(g_start, t0, inv_dt, offset)
+    k_from = dr.ceil(x + m)  # the first segment that starts in the gap
+    x, m = _segment_units(g_end, t0, inv_dt, offset)
+    k_to = dr.floor(x - m)  # segments below it end in the gap
+    valid = k_to > k_from
+    if reverse:
+        return n - k_to, n - k_from, valid
+    return k_from, k_to, valid
+
+
+def gap_walker(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, t_first, t_last, *, reverse: bool, runs=None):
+    """Every empty gap of each ray, found lazily: ``(start, advance)`` for the march's loop.
+
+    The walk of :func:`occupied_interval` (the block a nudge past s, left at its exit plane, the
+    nudge's sliver covered by the block's bounds), taken in pieces as the march goes, in the
+    march's direction: front to back along ``a + s b``; back to front along ``a + s (-b)``,
+    s = -t (the same walk on the mirrored ray). A *gap* is a run of empty probes from s_a to s_b
+    closed by a non-empty one at s_b: every point of [s_a, s_b] lies in (or within the nudge
+    of) an empty block, so the whole segments inside it, by :func:`visit_range`'s rule
+    (:func:`_gap_visits`), hold no opacity. Runs holding no whole segment are passed over. Where
+    the walk stops only decides how many gaps are found, never whether a jump is exact.
+
+    ``runs``: the first and the last gap of the walk before the march (``occupied_interval(...,
+    gaps="ends")``), or None (then the walk starts at the ray's first non-empty block, t_first,
+    or its last, t_last, back to front, and stops at the other). Front to back the first gap is
+    the walk's own first, taken as it is, the walk goes on from its end, and stops after the
+    last gap's end (past it the pre-walk found no more gaps: the walk from there retraces the
+    pre-walk's steps, the same arithmetic from the same t). Back to front the first gap is the
+    walk's last, and the walk stops a nudge past the first one's start.
+
+    The state is ``(gap_from, gap_to, s)``: the next jump of the visit counter (+inf: none left)
+    and where the walk stands. ``start(active)`` gives the first state. ``advance(i, state,
+    active) -> (i, state)``: where the counter i has reached gap_from it jumps to gap_to, and the
+    walk goes on from s to the following gap: a nested loop, one step per block (not per
+    sample), taken only by the rays that jumped.
+    """
+    res = skipper.res
+    crossings = dr.maximum(dr.maximum(dr.abs(b[0]) * res[0], dr.abs(b[1]) * res[1]), dr.abs(b[2]) * res[2])
+    nudge = 0.25 * dr.rcp(crossings)
+    bw = -b if reverse else b
+    step = skipper.for_ray(a, bw)
+    s_end = -t0 if reverse else t1  # probes stay inside the interval, as the walk's do
+    if runs is None:
+        s_limit = -t_first if reverse else t_last
+        s_start, seed = (-t_last if reverse else t_first), None
+    else:
+        first_start, first_end, last_start, last_end = runs
+        has = first_start < dr.inf
+        if reverse:
+            s_limit, s_start, seed = nudge - first_start, -last_start, (last_start, last_end)
+        else:
+            s_limit, s_start, seed = last_end + 0.5 * nudge, first_end, (first_start, first_end)
+        s_limit, s_start = dr.select(has, s_limit, -dr.inf), dr.select(has, s_start, dr.inf)  # none: no walk
+    ray = (step, a, bw, nudge, s_end, s_limit, t0, inv_dt, offset, n, reverse)
+
+    def start(active):
+        s = mi.Float(s_start)
+        inf = dr.full(mi.Float, dr.inf, dr.width(s))
+        if seed is None:
+            return _walk_to_gap(ray, inf, inf, s, mi.Bool(active))
+        gap_from, gap_to, valid = _gap_visits(*seed, t0, inv_dt, offset, n, reverse)
+        valid &= seed[0] < dr.inf
+        gap_from, gap_to = dr.select(valid, gap_from, dr.inf), dr.select(valid, gap_to, dr.inf)
+        # a first gap holding no whole segment: walk on to the next one
+        return _walk_to_gap(ray, gap_from, gap_to, s, mi.Bool(active) & ~valid)
+
+    def advance(i, state, active):
+        gap_from, gap_to, s = state
+        hit = i >= gap_from  # the counter steps by one up to gap_from (a gap never begins before the last ends)
+        i = dr.select(hit & (i < gap_to), gap_to, i)
+        return i, _walk_to_gap(ray, gap_from, gap_to, s, active & hit)
+
+    return start, advance
+
+
+@dr.syntax
+def _walk_to_gap(ray, gap_from, gap_to, s, go):
+    """:func:`gap_walker`'s walk: from s to the next gap, on the lanes ``go`` (the others keep their state)."""
+    step, a, bw, nudge, s_end, s_limit, t0, inv_dt, offset, n, reverse = ray
+    gap_from = dr.select(go, dr.inf, gap_from)
+    gap_to = dr.select(go, dr.inf, gap_to)
+    run = dr.full(mi.Float, dr.inf, dr.width(s))  # where the current run of empty probes began
+    live = go & (s <= s_limit)
+    while live:
+        empty, s_exit, _ = step(a + bw * dr.minimum(s + nudge, s_end))
+        s_exit = dr.maximum(s_exit, s + nudge)
+        g_start, g_end = (-s, -run) if reverse else (run, s)
+        g_from, g_to, valid = _gap_visits(g_start, g_end, t0, inv_dt, offset, n, reverse)
+        found = ~empty & (run < dr.inf) & valid
+        gap_from = dr.select(found, g_from, gap_from)
+        gap_to = dr.select(found, g_to, gap_to)
+        run = dr.select(empty, dr.minimum(run, s), dr.inf)
+        s = s_exit
+        live &= ~found & (s <= s_limit)
+    return gap_from, gap_to, s
