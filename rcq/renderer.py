@@ -35,6 +35,7 @@ import numpy as np
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
 from rcq.march.adjoint import Replay
+from rcq.march.adjoint_tf import TFAdjoint, explicit_classifier
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box, transition_table
 from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
@@ -541,7 +542,15 @@ class VolumeRenderer:
             replay = Replay(None if C is None else dC, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
                             T, drop_rest=drop_rest)
             attached = plan.grid.lookup
-            if self.by_cells and C is None and set(self.gradient_inputs(scene)) == {"sigma_t.data"} \
+            tf_inputs = self._tf_explicit_inputs(scene, plan)
+            if tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
+                tf = plan.opts.tf
+                replay.tf = TFAdjoint(tf.points.shape[0], drop=self.tf_explicit_drop,
+                                      absolute=self.tf_explicit_absolute)
+                lights, _ = self._lights_and_view(scene)
+                plan = dataclasses.replace(plan, classify=explicit_classifier(plan.grid, plan.opts, lights, tf._tf,
+                                                                              tf._color, tf._alpha))
+            elif self.by_cells and C is None and set(self.gradient_inputs(scene)) == {"sigma_t.data"} \
                     and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
                 # physical absorption: the explicit adjoint, gathered per cell (Replay.by_cells), from the
                 # detached lookup (the same float32 values, padded the same way)
@@ -549,12 +558,40 @@ class VolumeRenderer:
                 replay.by_cells(rows)
                 plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
+            if replay.tf is not None:
+                gc, ga = replay.tf.color_alpha()
+                dr.eval(gc, ga)
+                with dr.resume_grad():  # the points' gradient to the traversed arrays
+                    loss = dr.zeros(mi.Float, 1)
+                    for key, value, grad in zip(TF_ARRAYS, (tf._color, tf._alpha), (gc, ga), strict=True):
+                        if key in tf_inputs:
+                            loss += dr.sum(dr.sum(value * grad))
+                    dr.backward_from(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             if replay.cells is not None:
                 dr.eval(replay.cells)
                 with dr.resume_grad():  # the padded grid's gradient to the scene's tensor (the gather's adjoint)
                     dr.backward_from(dr.sum(attached.array * replay.cells),
                                      flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             dr.eval()
+
+    #: the post-classified linear TF's colours and opacities by their explicit adjoint
+    #: (:mod:`rcq.march.adjoint_tf`); False: through Dr.Jit's AD inside the replay
+    tf_explicit = True
+    #: tests only: a partial the explicit TF adjoint leaves out (:class:`rcq.march.adjoint_tf.TFAdjoint`)
+    tf_explicit_drop = None
+    #: tests only: the explicit TF adjoint sums the terms' magnitudes (a tolerance's scale)
+    tf_explicit_absolute = False
+
+    def _tf_explicit_inputs(self, scene, plan) -> set | None:
+        """The TF arrays asked, where the explicit adjoint applies (post-classified linear TF, nothing but
+        the TF's colours and opacities asked); None: the AD path."""
+        inputs = set(self.gradient_inputs(scene))
+        tf = getattr(plan.opts, "tf", None)
+        if not (self.tf_explicit and inputs and inputs <= set(TF_ARRAYS) and isinstance(tf, _ArrayTF)
+                and tf._tf.kind == "linear" and plan.opts.order == "post"
+                and plan.classify is not None and plan.source is None):
+            return None
+        return inputs
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
     by_cells = True

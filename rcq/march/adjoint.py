@@ -113,6 +113,8 @@ class Replay:
         #: :meth:`by_cells`)
         self.cells = None
         self._offsets = None
+        #: the linear TF's explicit adjoint (:class:`rcq.march.adjoint_tf.TFAdjoint`), else None
+        self.tf = None
 
     def by_cells(self, lookup) -> "Replay":
         r"""Physical mode without scattering, the grid's data the only parameter: the explicit adjoint.
@@ -133,18 +135,24 @@ class Replay:
 
     # -- the loop state's wrapping (by cells only) ------------------------------
     def wrap(self, acc):
+        if self.tf is not None:
+            return self.tf.wrap(acc)
         if self.cells is None:
             return acc
         n = dr.width(acc.tau)
         return CellState(acc, dr.full(mi.UInt32, NO_CELL, n), tuple(dr.zeros(mi.Float, n) for _ in range(8)))
 
     def unwrap(self, state):
+        if self.tf is not None:
+            return self.tf.unwrap(state)
         if self.cells is None:
             return state
         self._flush(state.base, state.g, state.base != NO_CELL)
         return state.inner
 
     def compositor(self, comp):
+        if self.tf is not None:
+            return self.tf.compositor(comp)
         return comp if self.cells is None else _CellCompositor(comp)
 
     #: how the cells' scatter-adds run (Dr.Jit's choice: a copy per thread on the CPU, atomics on the GPU)
@@ -164,6 +172,11 @@ class Replay:
         given, back-propagates ``w_c . color`` where ``color`` was computed
         detached (the single-scattering source, whose shadow march is a loop).
         """
+        if self.tf is not None:
+            comp = comp.comp if hasattr(comp, "comp") else comp
+            if not isinstance(comp, FloatFrontToBack):
+                raise OptionError("gradients need compositing='front_to_back' with accumulation_bits=0")
+            return self.tf.stepper(self, comp)
         if not isinstance(comp, (FloatFrontToBack, _CellCompositor)):
             raise OptionError("gradients need compositing='front_to_back' with accumulation_bits=0")
         dC, dT, C_N, C_N_err, T_N = self.dC, self.dT, self.C, self.C_err, self.T

@@ -282,7 +282,8 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
                                                     length, t_mid, v_carried, reverse, sigma_scale, inv_h, dt,
                                                     corrected, h, replay_step is not None,
                                                     replay is not None and replay.cells is not None,
-                                                    (value_of, v) if ahead else None)
+                                                    (value_of, v) if ahead else None,
+                                                    replay is not None and replay.tf is not None)
         if replay_step is not None:
             acc = replay_step(acc, tau, color, after)
         else:
@@ -303,7 +304,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
 
 
 def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length, t_mid, v_carried, reverse,
-             sigma_scale, inv_h, dt, corrected, h, replaying, cells=False, ahead=None):
+             sigma_scale, inv_h, dt, corrected, h, replaying, cells=False, ahead=None, tf_explicit=False):
     """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
 
     ``ahead``: ``(value_of, v)`` when the march read the segment's value ahead: the classifier's
@@ -313,7 +314,9 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
     bits) with the gradient of its own lookup added: the state stays detached;
     the single-scattering source is evaluated detached (its shadow march is a
     loop of its own) and ``after(w_c)`` back-propagates the replay's colour
-    weight through the shadow marches. ``after`` is None otherwise.
+    weight through the shadow marches. ``tf_explicit`` (the linear TF's explicit
+    adjoint, :mod:`rcq.march.adjoint_tf`): ``after`` is the lookup's ``(k, k1, t,
+    dc, da)`` and the step ratio r. ``after`` is None otherwise.
     """
     alpha, after = None, None
     if table_lookup is not None:
@@ -330,11 +333,16 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         # its length: exact for a constant value.
         tau = neg_log1m(alpha) * (length / dt)
     elif classify is not None:
-        if ahead is not None:
+        if tf_explicit:
+            color, alpha, after = classify.explicit(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
+        elif ahead is not None:
             color, alpha = ahead[0](ahead[1])
         else:
             color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
-        tau = neg_log1m(alpha) * ((length * inv_h) if corrected else 1.0)
+        r = (length * inv_h) if corrected else 1.0
+        tau = neg_log1m(alpha) * r
+        if tf_explicit:
+            after = (*after, r)
     elif cells:  # physical mode's replay by cells (rcq.march.adjoint.Replay): the value's own derivative
         v, base, w = lookup.cell(a + b * t_mid)
         step = sigma_scale * (length if corrected else h)

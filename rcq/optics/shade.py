@@ -76,6 +76,17 @@ def blinn_phong(c, g, V, x, lights, phong: Phong):
 
     The coefficients are Python floats, or ``mi.Float`` values attached to the
     AD graph when a gradient is asked of them (``rcq.renderer``)."""
+    m, s = blinn_phong_factors(g, V, x, lights, phong)
+    out = c * m
+    if s is not None:
+        out += s
+    return out
+
+
+def blinn_phong_factors(g, V, x, lights, phong: Phong):
+    r"""``(m, s)``: :func:`blinn_phong` is ``c * m + s`` (``s`` None without a specular term), the same
+    operations in the same order; the TF's explicit adjoint (:mod:`rcq.march.adjoint_tf`) reads
+    :math:`\partial(c\,m + s)/\partial c = m`."""
     g2 = dr.squared_norm(g)
     has_n = g2 > 0.0
     n = g * dr.select(has_n, dr.rsqrt(dr.select(has_n, g2, 1.0)), 0.0)
@@ -88,10 +99,7 @@ def blinn_phong(c, g, V, x, lights, phong: Phong):
         if _specular_on(phong):
             H = dr.normalize(L + V)
             spec += dr.power(dr.maximum(dr.dot(n, H), 0.0), phong.shininess) * E
-    out = c * (phong.ambient + phong.diffuse * diffuse)
-    if _specular_on(phong):
-        out += phong.specular * spec
-    return out
+    return phong.ambient + phong.diffuse * diffuse, (phong.specular * spec if _specular_on(phong) else None)
 
 
 def blinn_phong_ref(c, g, V, x, lights, phong: Phong):

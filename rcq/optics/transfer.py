@@ -157,6 +157,13 @@ class LinearTF:
         different but equivalent formula): a replay uses this form in both
         of its passes.
         """
+        *_, raw_c, raw_a = self.lookup_arrays(v, color, alpha)
+        return dr.clip(raw_c, 0.0, 1.0), dr.clip(raw_a, 0.0, 1.0)
+
+    def lookup_arrays(self, v, color, alpha):
+        """:meth:`eval_arrays` before its clips: ``(k, k1, t, raw_c, raw_a)``, the segment's end indices
+        ``k1 = min(k + 1, K - 1)``, the weight t and the unclipped interpolants (the explicit adjoint,
+        :mod:`rcq.march.adjoint_tf`, reads them; the same arithmetic, so the same bits)."""
         pts = self.points
         K = pts.shape[0]
         X = mi.Float(pts[:, 0].astype(np.float32))
@@ -169,9 +176,7 @@ class LinearTF:
         t = dr.select(span > 0.0, dr.clip((v - x0) / dr.select(span > 0.0, span, 1.0), 0.0, 1.0), 0.0)
         c0, c1 = dr.gather(mi.Color3f, color, k), dr.gather(mi.Color3f, color, k1)
         a0, a1 = dr.gather(mi.Float, alpha, k), dr.gather(mi.Float, alpha, k1)
-        c = dr.clip(dr.fma(t, c1 - c0, c0), 0.0, 1.0)
-        a = dr.clip(dr.fma(t, a1 - a0, a0), 0.0, 1.0)
-        return c, a
+        return k, k1, t, dr.fma(t, c1 - c0, c0), dr.fma(t, a1 - a0, a0)
 
     # -- float64 twin -----------------------------------------------------
     def eval_ref(self, v):

@@ -1,0 +1,198 @@
+r"""The linear TF's explicit adjoint: the control points' gradient summed per segment of the TF in registers.
+
+The replay (:mod:`rcq.march.adjoint`) gives each sample i the detached weights
+:math:`w_c = \delta C\,T_i a_i` (colour) and :math:`w_\tau = \delta C\cdot(T_{i+1}
+c_i - R_i) - \delta T\,T_N` (optical depth), so that the loss's derivative with
+respect to anything the sample depends on is that of :math:`w_\tau\,\min(\tau_i,
+\tau_{max}) + w_c\cdot c_i`. Through Dr.Jit's AD (the AD path) that costs a
+``dr.backward_from`` per sample and eight scatter-adds (the adjoints of the TF
+lookup's eight gathers) into the K-entry arrays. Here the chain is written out.
+
+**The chain.** Post-classified, a sample of value v falls in the TF segment k
+(:math:`x_k \le v < x_{k+1}`, :meth:`~rcq.optics.transfer.LinearTF.lookup_arrays`;
+``k1 = min(k + 1, K - 1)``) with weight t in [0, 1]:
+
+.. math::
+
+    \hat c = c_k + (c_{k1} - c_k)\,t,\quad c = \operatorname{clip}(\hat c, 0, 1),\quad
+    \hat a = a_k + (a_{k1} - a_k)\,t,\quad \alpha = \operatorname{clip}(\hat a, 0, 1),
+
+shaded (Phong) :math:`c' = c\,m + s` (:func:`~rcq.optics.shade.blinn_phong_factors`;
+m and s do not depend on the TF; unshaded m = 1, s = 0), and the opacity
+corrected for the step, :math:`\tau = -\ln(1-\alpha)\,r` with :math:`r = \ell/h`
+(1 without opacity correction). Hence
+
+.. math::
+
+    \frac{\partial\mathcal L}{\partial \hat c} = w_c\,m\,[0 < \hat c \le 1],\qquad
+    \frac{\partial\mathcal L}{\partial \hat a} = w_\tau\,[\tau \le \tau_{max}]\;
+        \frac{r\,[0 < \hat a < 1]}{1 - \alpha},
+
+and :math:`\partial\hat c/\partial c_k = 1 - t`, :math:`\partial\hat c/\partial
+c_{k1} = t` (the same for a). The brackets are Dr.Jit's derivatives of its
+clips, which the AD path takes: ``clip(x, 0, 1) = minimum(maximum(x, 0), 1)``
+passes the derivative where :math:`0 < x \le 1` (a tie of ``maximum`` gives it to
+the constant, of ``minimum`` to x; measured); :func:`~rcq.optics.opacity.neg_log1m`
+clips again (the same bracket), selects the constant ``TAU_MAX`` where
+:math:`\alpha \ge 1` (derivative 0, hence :math:`\hat a < 1`) and is
+:math:`1/(1-\alpha)` elsewhere: its series below 1/16 differentiates to
+:math:`\sum_{j<7} \alpha^j = (1 - \alpha^7)/(1-\alpha)`, within
+:math:`\alpha^7 < 2^{-28}` of it, below float32 rounding; the replay's
+``min(tau, TAU_MAX)`` passes the derivative where :math:`\tau \le \tau_{max}`.
+So a sample exactly at opacity 0 contributes nothing to the opacities, as
+through AD.
+
+**Summed per TF segment.** The eight partials (:math:`c_k` rgb, :math:`a_k`,
+:math:`c_{k1}` rgb, :math:`a_{k1}`) are added in registers while a ray's k stays
+the same and scatter-added (:attr:`TFAdjoint.grad`, four entries per point:
+r, g, b, alpha) when it changes and at the end: the same terms as the AD
+path's, summed in another order (and :math:`g(1-t)` where AD forms
+:math:`g - g\,t`), equal to float32 rounding. A ray's values change slowly
+against the TF's spacing (f samples per voxel), so most samples add in
+registers; :meth:`rcq.march.adjoint.Replay.by_cells` does the same for the
+grid's corners in physical mode.
+
+Only the post-classified linear TF with the TF's colours and opacities the
+only parameters asked takes this path (the renderer decides,
+:attr:`rcq.renderer.VolumeRenderer.tf_explicit`); the rest (``pre``, the Phong
+coefficients, the grid's data) keeps the AD path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+
+from rcq.optics.opacity import TAU_MAX, one_minus_exp
+from rcq.optics.shade import blinn_phong_factors
+from rcq.volume.gradient import gradient
+
+NO_SEGMENT = 0xFFFFFFFF
+
+
+@dataclass
+class TFState:
+    """The replay's loop state with the explicit TF adjoint: the compositing state, the TF segment the
+    ray's last sample fell in (``NO_SEGMENT`` before the first) and the eight partials gathered for it."""
+
+    inner: object
+    k: mi.UInt32
+    g: tuple
+
+
+class _TFCompositor:
+    """The compositor seen through :class:`TFState` (the loop's ``alive`` reads the compositing state)."""
+
+    def __init__(self, comp):
+        self.comp, self.reverse, self.uses_alpha = comp, comp.reverse, comp.uses_alpha
+
+    def alive(self, state):
+        return self.comp.alive(state.inner)
+
+
+def explicit_classifier(grid, opts, lights, tf, color, alpha):
+    """The post classifier of :mod:`rcq.volume.classify` on the linear TF ``tf`` with the colours and
+    opacities ``color``, ``alpha`` (detached here), with ``explicit(p, x, V) -> (colour, alpha, (k, k1,
+    t, dc, da))``: ``dc`` = :math:`\\partial c'/\\partial\\hat c` (colour), ``da`` = :math:`\\partial
+    (-\\ln(1-\\alpha))/\\partial\\hat a` (see the module docstring). The same arithmetic as the
+    primal's classifier: the same bits."""
+    color, alpha = dr.detach(color), dr.detach(alpha)
+    tex, res = grid.lookup, grid.resolution
+    A = grid.to_local[:3, :3].tolist()
+    need_g = opts.needs_gradient
+    phong = opts.phong if opts.shading == "phong" else None
+
+    def explicit(p, x, V):
+        if need_g:
+            v, g = gradient(tex, p, res, A, with_value=True)
+        else:
+            v, g = tex.eval(p)[0], None
+        k, k1, t, raw_c, raw_a = tf.lookup_arrays(v, color, alpha)
+        c, a = dr.clip(raw_c, 0.0, 1.0), dr.clip(raw_a, 0.0, 1.0)
+        m = 1.0
+        if phong is not None:
+            m, s = blinn_phong_factors(g, V, x, lights, phong)
+            c = c * m
+            if s is not None:
+                c += s
+        dc = dr.select((raw_c > 0.0) & (raw_c <= 1.0), m, 0.0)
+        da = dr.select((raw_a > 0.0) & (raw_a < 1.0), dr.rcp(1.0 - a), 0.0)
+        return c, a, (k, k1, t, dc, da)
+
+    def classify(p, x, V):
+        c, a, _ = explicit(p, x, V)
+        return c, a
+
+    classify.explicit = explicit
+    return classify
+
+
+class TFAdjoint:
+    """The explicit adjoint's host side (not loop state): :attr:`grad` (``mi.Float``, 4K entries: r, g,
+    b, alpha of each point) receives the gradient."""
+
+    #: how the scatter-adds run (Dr.Jit's choice: a copy per thread on the CPU, atomics on the GPU)
+    reduce_mode = dr.ReduceMode.Auto
+
+    def __init__(self, K: int, drop: int | None = None, absolute: bool = False):
+        self.K = K
+        #: tests only: sum the terms' magnitudes instead (the scale of a tolerance)
+        self.absolute = absolute
+        self.grad = dr.zeros(mi.Float, 4 * K)
+        #: tests only: the partial (0-7: c_k rgb, a_k, c_k1 rgb, a_k1) left out, to show the tests see it
+        self.drop = drop
+
+    def color_alpha(self):
+        """The gradient as ``(mi.Color3f, mi.Float)``, K entries each."""
+        i = dr.arange(mi.UInt32, self.K) * 4
+        g = [dr.gather(mi.Float, self.grad, i + j) for j in range(4)]
+        return mi.Color3f(g[0], g[1], g[2]), g[3]
+
+    def wrap(self, acc):
+        n = dr.width(acc.tau)
+        return TFState(acc, dr.full(mi.UInt32, NO_SEGMENT, n), tuple(dr.zeros(mi.Float, n) for _ in range(8)))
+
+    def unwrap(self, state):
+        self._flush(state.k, state.g, state.k != NO_SEGMENT)
+        return state.inner
+
+    def compositor(self, comp):
+        return _TFCompositor(comp)
+
+    def _flush(self, k, g, active):
+        k1 = dr.minimum(k + 1, self.K - 1)
+        for j, gj in enumerate(g):
+            idx = (k if j < 4 else k1) * 4 + (j % 4)
+            dr.scatter_reduce(dr.ReduceOp.Add, self.grad, gj, idx, active & (gj != 0.0), mode=self.reduce_mode)
+
+    def stepper(self, replay, comp):
+        """``step(state, tau, color, info) -> state``: the compositing step and the sample's eight partials
+        (``info``: ``(k, k1, t, dc, da, r)`` from :func:`explicit_classifier` and the march's step ratio r).
+        The weights are those of :meth:`rcq.march.adjoint.Replay.stepper`, formed the same way."""
+        inner = comp  # the compositor itself (FloatFrontToBack)
+        dC, dT, C_N, C_N_err, T_N = replay.dC, replay.dT, replay.C, replay.C_err, replay.T
+        drop_rest, drop, absolute, flush = replay.drop_rest, self.drop, self.absolute, self._flush
+
+        def step(state, tau, color, info):
+            k, _, t, dc, da, r = info
+            acc = state.inner
+            new = inner.step(acc, tau, color)
+            rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
+            w_tau = -dT * T_N + dr.sum(dC * (new.transmittance() * color - rest))
+            w_c = dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau, TAU_MAX)))
+            gc = w_c * dc
+            ga = dr.select(tau <= TAU_MAX, w_tau, 0.0) * (da * r)
+            u = 1.0 - t
+            parts = [gc.x * u, gc.y * u, gc.z * u, ga * u, gc.x * t, gc.y * t, gc.z * t, ga * t]
+            if drop is not None:
+                parts[drop] = mi.Float(0.0)
+            if absolute:
+                parts = [dr.abs(pj) for pj in parts]
+            same = k == state.k
+            flush(state.k, state.g, ~same & (state.k != NO_SEGMENT))
+            g = tuple(dr.select(same, gj, 0.0) + pj for gj, pj in zip(state.g, parts, strict=True))
+            return TFState(new, k, g)
+
+        return step

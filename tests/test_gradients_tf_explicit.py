@@ -1,0 +1,204 @@
+r"""The linear TF's explicit adjoint (rcq.march.adjoint_tf) against the replay through Dr.Jit's AD.
+
+Both sum the same per-sample terms: the AD path scatter-adds each sample's
+eight gathers' adjoints, the explicit path sums them per TF segment in registers
+and scatter-adds the sums. Tolerance, derived: each term agrees to a few float32
+roundings (:math:`g(1-t)` against AD's :math:`g - g\,t`: 2 ulp; the opacity
+chain's :math:`1/(1-\alpha)` against AD's Horner derivative of the series below
+1/16: :math:`\alpha^7 < 2^{-28}` plus 8 roundings), i.e. within :math:`10\varepsilon`
+of its size; a float32 sum of n terms in any order is within :math:`(n-1)\varepsilon
+\sum|\text{terms}|` of the exact one, for each of the two sums. Hence
+:math:`|g_{explicit} - g_{AD}| \le (10 + 2n)\,\varepsilon\,S` per entry, S the sum of
+the terms' magnitudes (the explicit path's ``absolute`` run, tests only) and n the
+samples of the wavefront (the replay's count). The measured errors are printed by
+``-s``; dropping one of the eight partials is detected (the can-fail).
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.march import adjoint_tf
+from rcq.optics.opacity import neg_log1m
+from rcq.optics.transfer import LinearTF
+from tests.conftest import grid_scene
+from tests.test_gradients import SUN
+
+EPS = 2.0 ** -24
+ENV = [0.5, 0.7, 1.0]
+KEYS = ("integrator.tf_points_color", "integrator.tf_points_alpha")
+# hard points: opacity exactly 0 and 1 (a flat opaque stretch), values the data takes exactly (0.35, 0.7),
+# the data below the first point (0.1) and above the last (0.9)
+PTS_HARD = ("0.1 0.1 0.2 0.9 0; 0.35 0.9 0.4 0.1 0.5; 0.5 1 1 1 1; 0.6 0.3 0.8 0.5 1; 0.7 0 0.8 0.5 0.25; "
+            "0.9 1 0.9 0.2 0.9")
+
+
+def _points(K: int, rng) -> str:
+    x = np.linspace(0.05, 0.95, K) if K > 2 else np.array([0.2, 0.8])
+    rows = np.column_stack([x, rng.uniform(0, 1, (K, 3)), rng.uniform(0, 0.9, K)])
+    return "; ".join(" ".join(f"{c:.6f}" for c in row) for row in rows)
+
+
+def _data(rng, shape=(6, 7, 8)):
+    """Random values with exact plateaus (a block of 0.35 and one of 0.7: samples there hit control points
+    exactly) and a block of zeros (below the first point; empty for skipping)."""
+    data = rng.uniform(0, 1, shape).astype(np.float32)
+    data[:2, :3] = 0.35
+    data[3:, 4:, :4] = 0.7
+    data[:, :, 6:] = 0.0
+    return data
+
+
+def _render_grad(integrator, data, explicit, keys=KEYS, light=False, jitter_seed=None, absolute=False,
+                 drop=None, n_rays=(12, 10)):
+    d = grid_scene(data, integrator={"type": "raycast", **integrator}, res=n_rays, env=ENV, scale=2.0,
+                   to_world=mi.ScalarTransform4f().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2]))
+    if light:
+        d["sun"] = SUN
+    scene = mi.load_dict(d)
+    R = scene.integrator().renderer
+    R.tf_explicit = explicit
+    R.tf_explicit_drop = drop
+    R.tf_explicit_absolute = absolute
+    params = mi.traverse(scene)
+    for k in keys:
+        dr.enable_grad(params[k])
+    params.update()
+    rng = np.random.default_rng(5)
+    n = 60
+    o = rng.normal(size=(n, 3))
+    o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    dd = rng.uniform(-0.6, 0.6, (n, 3)) - o
+    dd /= np.linalg.norm(dd, axis=1, keepdims=True)
+    dL = rng.uniform(-1, 1, (n, 3))
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*dd.T.astype(np.float32)))
+    sampler = None
+    if jitter_seed is not None:
+        sampler = mi.load_dict({"type": "independent"})
+        sampler.seed(jitter_seed, n)
+    with dr.suspend_grad():  # the wavefront's samples (the same sampler state as the backward pass's)
+        steps = R.trace(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone())[3]
+        n_samples = float(dr.sum(steps)[0])
+    R.backward(scene, ray, sampler, mi.Color3f(*dL.T.astype(np.float32)))
+    return [np.array(dr.grad(params[k]), dtype=np.float64) for k in keys], n_samples
+
+
+CASES = {
+    "post K=4": ({"tf": "linear", "tf_points": "0 0.1 0.2 0.9 0.05; 0.35 0.9 0.4 0.1 0.5; "
+                  "0.7 0.3 0.8 0.5 0.25; 1 0.95 0.9 0.2 0.9"}, False, None),
+    "post hard points": ({"tf": "linear", "tf_points": PTS_HARD}, False, None),
+    "phong hard points": ({"tf": "linear", "tf_points": PTS_HARD, "shading": "phong"}, True, None),
+    "termination, f=3": ({"tf": "linear", "tf_points": PTS_HARD, "termination": 0.3, "samples_per_voxel": 3.0},
+                         False, None),
+    "jitter": ({"tf": "linear", "tf_points": PTS_HARD, "jitter": True, "samples_per_voxel": 2.0}, False, 7),
+    "jitter phong": ({"tf": "linear", "tf_points": PTS_HARD, "jitter": True, "shading": "phong"}, True, 3),
+    "no skipping, no correction": ({"tf": "linear", "tf_points": PTS_HARD, "empty_space_skipping": False,
+                                    "opacity_correction": False}, False, None),
+    "K=2": ({"tf": "linear", "tf_points": "K2"}, False, None),
+    "K=64": ({"tf": "linear", "tf_points": "K64"}, False, None),
+    "K=64 phong": ({"tf": "linear", "tf_points": "K64", "shading": "phong"}, True, None),
+}
+
+
+def _case(name):
+    integrator, light, seed = CASES[name]
+    integrator = dict(integrator)
+    if integrator["tf_points"] in ("K2", "K64"):
+        integrator["tf_points"] = _points(int(integrator["tf_points"][1:]), np.random.default_rng(11))
+    return integrator, light, seed
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_explicit_tf_adjoint_equals_the_replay_through_ad(name):
+    integrator, light, seed = _case(name)
+    data = _data(np.random.default_rng(2))
+    ad, n = _render_grad(integrator, data, False, light=light, jitter_seed=seed)
+    ex, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
+    mag, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed, absolute=True)
+    assert n > 100
+    for key, g_ad, g_ex, S in zip(KEYS, ad, ex, mag, strict=True):
+        assert np.abs(g_ad).max() > 1e-3, f"{key}: no gradient to compare"
+        bound = (10 + 2 * n) * EPS * S + 1e-30
+        err = np.abs(g_ex - g_ad)
+        print(f"{name} {key}: max|ex - ad| / max|ad| = {err.max() / np.abs(g_ad).max():.2e}, "
+              f"max err/bound = {(err / bound).max():.2e}")
+        assert np.all(err <= bound), (key, err.max(), bound.min())
+        # every entry the AD path reaches, the explicit one reaches too (and no other)
+        assert np.array_equal(g_ad != 0.0, g_ex != 0.0), key
+
+
+@pytest.mark.parametrize("drop", range(8))
+def test_a_dropped_partial_is_detected(drop):
+    """Each of the eight partials (c_k rgb, a_k, c_k1 rgb, a_k1) matters: leaving one out moves the gradient
+    far beyond the tolerance above."""
+    integrator, _, _ = _case("post hard points")
+    data = _data(np.random.default_rng(2))
+    ad, _ = _render_grad(integrator, data, False)
+    wrong, _ = _render_grad(integrator, data, True, drop=drop)
+    which = 1 if drop % 4 == 3 else 0  # an opacity partial moves the opacities' gradient, a colour one the colours'
+    assert np.abs(wrong[which] - ad[which]).max() > 1e-2 * np.abs(ad[which]).max()
+
+
+def _ad_partials(tf, v, color, alpha, r):
+    """Dr.Jit AD of eval_arrays then -ln(1 - alpha) r: d c / d colour entries, d tau / d alpha entries."""
+    out = []
+    for j in range(4):
+        rows = []
+        for i in range(dr.width(v)):  # one sample at a time: its own partials
+            c, a = mi.Color3f(color), mi.Float(alpha)
+            dr.enable_grad(c, a)
+            col, al = tf.eval_arrays(v, c, a)
+            y = neg_log1m(al) * r if j == 3 else col[j]
+            w = dr.zeros(mi.Float, dr.width(v))
+            w[i] = 1.0
+            dr.backward_from(dr.sum(y * w))
+            g = dr.grad(a) if j == 3 else dr.grad(c)[j]
+            rows.append(np.array(g, dtype=np.float64))
+        out.append(np.array(rows))  # (samples, K)
+    return out
+
+
+def test_explicit_lookup_partials_equal_ad_on_hard_values():
+    """The classifier's (k, k1, t, dc, da) give each sample's partials as Dr.Jit's AD of the lookup does:
+    v exactly at control points, below the first and above the last, colours and opacities exactly 0 and 1
+    and beyond them (clipped: derivative 0 outside (0, 1], as Dr.Jit's clip), a flat opaque stretch."""
+    pts = np.array([[0.1, 0.0, 0.5, 1.0, 0.0], [0.35, 1.0, 0.5, 0.0, 0.5], [0.5, 1.0, 1.0, 1.0, 1.0],
+                    [0.6, 0.3, 0.8, 0.5, 1.0], [0.9, 0.0, 0.2, 0.7, 0.25]])
+    tf = LinearTF(pts)
+    # arrays beyond [0, 1] (an optimiser's step before it is clipped) exercise the clips
+    color = mi.Color3f([0.0, 1.0, 1.3, 0.3, -0.2], [0.5, 0.5, 1.0, 0.8, 0.2], [1.0, 0.0, 1.0, 0.5, 0.7])
+    alpha = mi.Float([0.0, 0.5, 1.0, 1.0, 1.2])
+    v = mi.Float([0.0, 0.1, 0.2, 0.35, 0.4, 0.5, 0.55, 0.6, 0.75, 0.9, 1.0, 0.35 + 1e-7, 0.45])
+    r = 0.5
+    ad = _ad_partials(tf, v, color, alpha, r)
+
+    class _Lookup:
+        def eval(self, p):
+            return [p.x]
+
+    class _Grid:
+        lookup, resolution, voxel_length = _Lookup(), (4, 4, 4), 1.0
+        to_local = np.eye(4)
+
+    class _Opts:
+        needs_gradient, shading, phong = False, "none", None
+
+    cls = adjoint_tf.explicit_classifier(_Grid(), _Opts(), (), tf, color, alpha)
+    p = mi.Point3f(v, 0.0, 0.0)
+    _, _, (k, k1, t, dc, da) = cls.explicit(p, p, mi.Vector3f(0, 0, 1))
+    k, k1, t = np.array(k), np.array(k1), np.array(t, dtype=np.float64)
+    dc = np.array(dc, dtype=np.float64).reshape(3, -1)
+    da = np.array(da, dtype=np.float64) * r
+    K = pts.shape[0]
+    for j in range(4):
+        mine = np.zeros((dr.width(v), K))
+        d = da if j == 3 else dc[j]
+        for i in range(dr.width(v)):
+            mine[i, k[i]] += d[i] * (1.0 - t[i])
+            mine[i, k1[i]] += d[i] * t[i]
+        assert np.allclose(mine, ad[j], rtol=1e-6, atol=1e-7), (j, mine, ad[j])
+    # the hard values are there: a sample exactly at a point (t = 0), below the first and above the last
+    assert t[3] == 0.0 and k[3] == 1 and k[0] == 0 and k[10] == K - 1
