@@ -133,8 +133,10 @@ class TFAdjoint:
     """The explicit adjoint's host side (not loop state): :attr:`grad` (``mi.Float``, 4K entries: r, g,
     b, alpha of each point) receives the gradient."""
 
-    #: how the scatter-adds run (Dr.Jit's choice: a copy per thread on the CPU, atomics on the GPU)
-    reduce_mode = dr.ReduceMode.Auto
+    #: how the scatter-adds run; None: Expand on the CPU (a copy of the 4K entries per thread, where the
+    #: four entries of a point go as one packet scatter-add, ``dr.JitFlag.PacketOps``), Dr.Jit's choice on
+    #: the GPU (atomics)
+    reduce_mode = None
 
     def __init__(self, K: int, drop: int | None = None, absolute: bool = False):
         self.K = K
@@ -162,10 +164,14 @@ class TFAdjoint:
         return _TFCompositor(comp)
 
     def _flush(self, k, g, active):
+        """Scatter-add the partials of segment k: the four entries (r, g, b, alpha) of point k and of
+        point k1 = min(k + 1, K - 1), each one 4-wide scatter-add (a packet store on the CPU)."""
+        mode = self.reduce_mode
+        if mode is None:
+            mode = dr.ReduceMode.Expand if dr.backend_v(mi.Float) == dr.JitBackend.LLVM else dr.ReduceMode.Auto
         k1 = dr.minimum(k + 1, self.K - 1)
-        for j, gj in enumerate(g):
-            idx = (k if j < 4 else k1) * 4 + (j % 4)
-            dr.scatter_reduce(dr.ReduceOp.Add, self.grad, gj, idx, active & (gj != 0.0), mode=self.reduce_mode)
+        for idx, part in ((k, g[:4]), (k1, g[4:])):
+            dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*part), idx, active, mode=mode)
 
     def stepper(self, replay, comp):
         """``step(state, tau, color, info) -> state``: the compositing step and the sample's eight partials
