@@ -93,10 +93,11 @@ class _TFCompositor:
 
 
 def explicit_classifier(grid, opts, lights, tf, color, alpha):
-    """The post classifier of :mod:`rcq.volume.classify` on the linear TF ``tf`` with the colours and
+    r"""The post classifier of :mod:`rcq.volume.classify` on the linear TF ``tf`` with the colours and
     opacities ``color``, ``alpha`` (detached here), with ``explicit(p, x, V) -> (colour, alpha, (k, k1,
-    t, dc, da))``: ``dc`` = :math:`\\partial c'/\\partial\\hat c` (colour), ``da`` = :math:`\\partial
-    (-\\ln(1-\\alpha))/\\partial\\hat a` (see the module docstring). The same arithmetic as the
+    t, dc, da))`` (and ``explicit_value(v)``, the same of a value read ahead, where no gradient is
+    needed): ``dc`` = :math:`\partial c'/\partial\hat c` (colour), ``da`` = :math:`\partial
+    (-\ln(1-\alpha))/\partial\hat a` (see the module docstring). The same arithmetic as the
     primal's classifier: the same bits."""
     color, alpha = dr.detach(color), dr.detach(alpha)
     tex, res = grid.lookup, grid.resolution
@@ -109,6 +110,9 @@ def explicit_classifier(grid, opts, lights, tf, color, alpha):
             v, g = gradient(tex, p, res, A, with_value=True)
         else:
             v, g = tex.eval(p)[0], None
+        return of_value(v, g, x, V)
+
+    def of_value(v, g=None, x=None, V=None):
         k, k1, t, raw_c, raw_a = tf.lookup_arrays(v, color, alpha)
         c, a = dr.clip(raw_c, 0.0, 1.0), dr.clip(raw_a, 0.0, 1.0)
         m = 1.0
@@ -125,6 +129,9 @@ def explicit_classifier(grid, opts, lights, tf, color, alpha):
         c, a, _ = explicit(p, x, V)
         return c, a
 
+    if not need_g:  # the march may read the value one sample ahead (rcq.march.march): the TF of v is all
+        classify.explicit_value = of_value
+        classify.from_value = lambda v: of_value(v)[:2]
     classify.explicit = explicit
     return classify
 

@@ -250,8 +250,9 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     # an iteration's work instead of stalling it (BENCHMARKS.md, issue 19). The same values
     # in the same arithmetic: the images are equal bit for bit.
     value_of = None if classify is None else getattr(classify, "from_value", None)
-    ahead = (READ_AHEAD and replay is None and table_lookup is None and getattr(lookup, "read_ahead", False)
-             and (classify is None or value_of is not None))
+    # (the TF's explicit replay reads ahead too: rcq.march.adjoint_tf)
+    ahead = (READ_AHEAD and (replay is None or replay.tf is not None) and table_lookup is None
+             and getattr(lookup, "read_ahead", False) and (classify is None or value_of is not None))
 
     i = (n - j_hi) if reverse else mi.Float(j_lo)
     i_end = (n - j_lo) if reverse else j_hi
@@ -333,7 +334,9 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         # its length: exact for a constant value.
         tau = neg_log1m(alpha) * (length / dt)
     elif classify is not None:
-        if tf_explicit:
+        if tf_explicit and ahead is not None:
+            color, alpha, after = classify.explicit_value(ahead[1])
+        elif tf_explicit:
             color, alpha, after = classify.explicit(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
         elif ahead is not None:
             color, alpha = ahead[0](ahead[1])

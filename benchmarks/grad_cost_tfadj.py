@@ -1,0 +1,103 @@
+"""The TF gradient's explicit adjoint (issue 17, rcq.march.adjoint_tf) against the AD replay and a forward render.
+
+The cases of ``grad_cost_scan.py`` (the MNI152 scan's TF colours and opacities, unshaded and Phong; its grid
+data; the ``absorb`` scene's grid), each on one scene, in one process: the forward render (``mi.render``
+under ``dr.suspend_grad``), the gradient (``mi.render(scene, params)`` + ``dr.backward`` of the image's
+mean squared error) with ``VolumeRenderer.tf_explicit`` on (the explicit adjoint) and off (Dr.Jit's AD
+inside the replay), alternated ``--repeats`` times after a warm-up of each; medians and the ratios to the
+forward render. The data cases do not take the TF's path: both gradients are the same code (a check
+that nothing else moved). Target (issue 17): gradient / forward <= 3.
+
+    python benchmarks/grad_cost_tfadj.py [--res 256] [--repeats 5] [--json results-tfadj.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+from common import git_rev, machine
+from grad_cost_scan import cases
+
+
+def measure(make, keys_of, repeats: int) -> dict:
+    import drjit as dr
+    import mitsuba as mi
+
+    scene = make()
+    R = scene.integrator().renderer
+    keys = keys_of(scene)
+    params = mi.traverse(scene)
+    target = mi.TensorXf(np.zeros(np.array(mi.render(scene)).shape, np.float32))
+    for k in keys:
+        dr.enable_grad(params[k])
+    params.update()
+
+    def forward():
+        with dr.suspend_grad():
+            img = mi.render(scene, seed=1)
+            dr.eval(img)
+        dr.sync_thread()
+
+    def gradient(explicit):
+        def run():
+            R.tf_explicit = explicit
+            img = mi.render(scene, params, seed=1)
+            loss = dr.mean(dr.square(img - target), axis=None)
+            dr.backward(loss)
+            dr.eval([dr.grad(params[k]) for k in keys])
+            dr.sync_thread()
+            out = [np.array(dr.grad(params[k])) for k in keys]
+            for k in keys:
+                dr.set_grad(params[k], 0)
+            return out
+        return run
+
+    explicit, ad = gradient(True), gradient(False)
+    forward()
+    g_ex, g_ad = explicit(), ad()  # warm-up: trace and compile each
+    diff = max(float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-30)) for a, b in zip(g_ex, g_ad, strict=True))
+    times = {"forward": [], "explicit": [], "ad": []}
+    for _ in range(repeats):
+        for name, fn in (("forward", forward), ("explicit", explicit), ("ad", ad)):
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    f = statistics.median(times["forward"])
+    e, a = statistics.median(times["explicit"]), statistics.median(times["ad"])
+    return {"forward_s": f, "explicit_s": e, "ad_s": a, "ratio_explicit": e / f, "ratio_ad": a / f,
+            "max_rel_diff_explicit_vs_ad": diff, "all": times}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--only", default="", help="measure only the cases whose name contains this")
+    ap.add_argument("--json", default="results-tfadj.json")
+    args = ap.parse_args(argv)
+
+    import rcq
+
+    rcq.set_variant("llvm_ad_rgb")
+    rows = []
+    for name, make, keys_of in cases(args.res):
+        if args.only not in name:
+            continue
+        r = measure(make, keys_of, args.repeats)
+        r["case"] = name
+        rows.append(r)
+        print(f"{name:40s} forward {r['forward_s']:.4f} s; gradient explicit {r['explicit_s']:.4f} s "
+              f"({r['ratio_explicit']:.2f}x), AD {r['ad_s']:.4f} s ({r['ratio_ad']:.2f}x); "
+              f"max rel diff {r['max_rel_diff_explicit_vs_ad']:.1e}", flush=True)
+    with open(args.json, "w", encoding="utf-8") as fh:
+        json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "args": vars(args),
+                   "rows": rows}, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
