@@ -20,7 +20,27 @@ import time
 
 import numpy as np
 from common import git_rev, machine
-from grad_cost_scan import cases
+from grad_cost_scan import cases as scan_cases
+
+
+def cases(res: int):
+    """grad_cost_scan's cases, and the MNI scan with the 64-entry TF of tf_reconstruction.py (its TF
+    resampled to 64 evenly spaced points), unshaded and Phong."""
+    import rcq.scenes
+    from rcq.analysis import fit
+    from rcq.io.scene import load_scene
+
+    def tf64(shading):
+        scene = load_scene(rcq.scenes.path("mni.xml"), res=str(res), shading=shading)
+        integ = scene.integrator()
+        pts = fit.resample_tf(integ.options.tf.points, 64)
+        integ.set_options(tf_points="; ".join(" ".join(f"{x:.9g}" for x in row) for row in pts))
+        return scene
+
+    out = list(scan_cases(res))
+    for shading in ("none", "phong"):
+        out.append((f"mni post {shading}: 64-entry TF", lambda s=shading: tf64(s), fit.tf_keys))
+    return out
 
 
 def measure(make, keys_of, repeats: int) -> dict:

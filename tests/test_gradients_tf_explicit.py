@@ -111,8 +111,11 @@ def _case(name):
     return integrator, light, seed
 
 
-@pytest.mark.parametrize("name", list(CASES))
-def test_explicit_tf_adjoint_equals_the_replay_through_ad(name):
+@pytest.mark.parametrize("name", [*CASES, "post hard points, no read-ahead"])
+def test_explicit_tf_adjoint_equals_the_replay_through_ad(name, monkeypatch):
+    if name.endswith(", no read-ahead"):  # the explicit replay reads ahead where the primal does; here neither
+        monkeypatch.setattr("rcq.march.march.READ_AHEAD", False)
+        name = name.removesuffix(", no read-ahead")
     integrator, light, seed = _case(name)
     data = _data(np.random.default_rng(2))
     ad, n = _render_grad(integrator, data, False, light=light, jitter_seed=seed)
