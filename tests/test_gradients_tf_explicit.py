@@ -44,11 +44,21 @@ def _points(K: int, rng) -> str:
 
 def _data(rng, shape=(6, 7, 8)):
     """Random values with exact plateaus (a block of 0.35 and one of 0.7: samples there hit control points
-    exactly) and a block of zeros (below the first point; empty for skipping)."""
+    exactly) and a slab of zeros (below the first point: opacity 0)."""
     data = rng.uniform(0, 1, shape).astype(np.float32)
     data[:2, :3] = 0.35
     data[3:, 4:, :4] = 0.7
     data[:, :, 6:] = 0.0
+    return data
+
+
+def _blocky_data(rng):
+    """24^3 (3^3 blocks of 8^3): 0 (below the first point: opacity 0) but for random values with the
+    plateaus of :func:`_data` in [9, 15)^3, inside the middle block and clear of its faces: the other 26
+    blocks are empty, with their trilinear margins, and empty-space skipping skips them."""
+    data = np.zeros((24, 24, 24), np.float32)
+    inner = _data(rng, (6, 6, 6))
+    data[9:15, 9:15, 9:15] = inner
     return data
 
 
@@ -83,6 +93,8 @@ def _render_grad(integrator, data, explicit, keys=KEYS, light=False, jitter_seed
         steps = R.trace(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone())[3]
         n_samples = float(dr.sum(steps)[0])
     R.backward(scene, ray, sampler, mi.Color3f(*dL.T.astype(np.float32)))
+    if integrator.get("empty_space_skipping", True) and data.shape == (24, 24, 24):  # the skipping case skips
+        assert R.gradient_plan(scene).skipper.fraction > 0.5
     return [np.array(dr.grad(params[k]), dtype=np.float64) for k in keys], n_samples
 
 
@@ -97,6 +109,9 @@ CASES = {
     "jitter phong": ({"tf": "linear", "tf_points": PTS_HARD, "jitter": True, "shading": "phong"}, True, 3),
     "no skipping, no correction": ({"tf": "linear", "tf_points": PTS_HARD, "empty_space_skipping": False,
                                     "opacity_correction": False}, False, None),
+    "skipping (empty blocks), termination": ({"tf": "linear", "tf_points": PTS_HARD, "termination": 0.1}, False,
+                                              None),
+    "skipping (empty blocks), phong": ({"tf": "linear", "tf_points": PTS_HARD, "shading": "phong"}, True, None),
     "K=2": ({"tf": "linear", "tf_points": "K2"}, False, None),
     "K=64": ({"tf": "linear", "tf_points": "K64"}, False, None),
     "K=64 phong": ({"tf": "linear", "tf_points": "K64", "shading": "phong"}, True, None),
@@ -117,7 +132,7 @@ def test_explicit_tf_adjoint_equals_the_replay_through_ad(name, monkeypatch):
         monkeypatch.setattr("rcq.march.march.READ_AHEAD", False)
         name = name.removesuffix(", no read-ahead")
     integrator, light, seed = _case(name)
-    data = _data(np.random.default_rng(2))
+    data = (_blocky_data if "empty blocks" in name else _data)(np.random.default_rng(2))
     ad, n = _render_grad(integrator, data, False, light=light, jitter_seed=seed)
     ex, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
     mag, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed, absolute=True)
