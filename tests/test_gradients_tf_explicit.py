@@ -112,6 +112,8 @@ CASES = {
     "skipping (empty blocks), termination": ({"tf": "linear", "tf_points": PTS_HARD, "termination": 0.1}, False,
                                               None),
     "skipping (empty blocks), phong": ({"tf": "linear", "tf_points": PTS_HARD, "shading": "phong"}, True, None),
+    "error_target (the ray's own step)": ({"tf": "linear", "tf_points": PTS_HARD, "error_target": 0.02}, False,
+                                           None),
     "K=2": ({"tf": "linear", "tf_points": "K2"}, False, None),
     "K=64": ({"tf": "linear", "tf_points": "K64"}, False, None),
     "K=64 phong": ({"tf": "linear", "tf_points": "K64", "shading": "phong"}, True, None),
