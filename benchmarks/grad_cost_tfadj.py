@@ -26,6 +26,8 @@ from grad_cost_scan import cases as scan_cases
 def cases(res: int):
     """grad_cost_scan's cases, and the MNI scan with the 64-entry TF of tf_reconstruction.py (its TF
     resampled to 64 evenly spaced points), unshaded and Phong."""
+    import mitsuba as mi
+
     import rcq.scenes
     from rcq.analysis import fit
     from rcq.io.scene import load_scene
@@ -38,6 +40,10 @@ def cases(res: int):
         return scene
 
     out = list(scan_cases(res))
+    phong = lambda scene: fit.tf_keys(scene) + [fit.find_key(mi.traverse(scene), k)  # noqa: E731
+                                               for k in ("ambient", "diffuse", "specular", "shininess")]
+    out.append(("mni post phong: TF + Phong coefficients",
+                lambda: load_scene(rcq.scenes.path("mni.xml"), res=str(res), shading="phong"), phong))
     for shading in ("none", "phong"):
         out.append((f"mni post {shading}: 64-entry TF", lambda s=shading: tf64(s), fit.tf_keys))
     return out

@@ -583,11 +583,13 @@ class VolumeRenderer:
     tf_explicit_absolute = False
 
     def _tf_explicit_inputs(self, scene, plan) -> set | None:
-        """The TF arrays asked, where the explicit adjoint applies (post-classified linear TF, nothing but
-        the TF's colours and opacities asked); None: the AD path."""
+        """The parameters asked, where the explicit adjoint applies (post-classified linear TF, the TF's
+        colours or opacities asked, and nothing but them and the Phong coefficients); None: the AD path."""
         inputs = set(self.gradient_inputs(scene))
         tf = getattr(plan.opts, "tf", None)
-        if not (self.tf_explicit and inputs and inputs <= set(TF_ARRAYS) and isinstance(tf, _ArrayTF)
+        # the Phong coefficients may be asked too: their share goes through AD (rcq.march.adjoint_tf)
+        if not (self.tf_explicit and inputs & set(TF_ARRAYS) and inputs <= set(TF_ARRAYS) | set(PHONG_ARRAYS)
+                and isinstance(tf, _ArrayTF)
                 and tf._tf.kind == "linear" and plan.opts.order == "post"
                 and plan.classify is not None and plan.source is None):
             return None

@@ -222,3 +222,29 @@ def test_explicit_lookup_partials_equal_ad_on_hard_values():
         assert np.allclose(mine, ad[j], rtol=1e-6, atol=1e-7), (j, mine, ad[j])
     # the hard values are there: a sample exactly at a point (t = 0), below the first and above the last
     assert t[3] == 0.0 and k[3] == 1 and k[0] == 0 and k[10] == K - 1
+
+
+PHONG_KEYS = tuple(f"integrator.{k}" for k in ("ambient", "diffuse", "specular", "shininess"))
+
+
+@pytest.mark.parametrize("name", ["phong hard points", "K=64 phong"])
+def test_with_the_phong_coefficients_asked_too(name):
+    """The TF's colours and opacities and the Phong coefficients together: the TF's by the explicit adjoint,
+    the coefficients' share through AD (rcq.march.adjoint_tf), against the AD replay of everything: the
+    TF's to the bound above; the coefficients' are Dr.Jit's sums of the same per-sample terms in both runs
+    (only the surrogate differs: w_c . c' alone against w_tau tau + w_c . c'), measured equal bit for bit
+    here, asserted within 1e-5 of the largest."""
+    integrator, light, seed = _case(name)
+    data = _data(np.random.default_rng(2))
+    keys = KEYS + PHONG_KEYS
+    ad, n = _render_grad(integrator, data, False, keys=keys, light=light, jitter_seed=seed)
+    ex, _ = _render_grad(integrator, data, True, keys=keys, light=light, jitter_seed=seed)
+    mag, _ = _render_grad(integrator, data, True, keys=KEYS, light=light, jitter_seed=seed, absolute=True)
+    for key, g_ad, g_ex, S in zip(KEYS, ad[:2], ex[:2], mag, strict=True):
+        err = np.abs(g_ex - g_ad)
+        assert np.all(err <= (10 + 2 * n) * EPS * S + 1e-30), key
+    for key, g_ad, g_ex in zip(PHONG_KEYS, ad[2:], ex[2:], strict=True):
+        err = float(np.abs(g_ex - g_ad).max())
+        print(f"{name} {key}: |ex - ad| / |ad| = {err / max(float(np.abs(g_ad).max()), 1e-30):.2e}")
+        assert float(np.abs(g_ad).max()) > 1e-4, key
+        assert err <= 1e-5 * float(np.abs(g_ad).max()), key

@@ -52,10 +52,13 @@ against the TF's spacing (f samples per voxel), so most samples add in
 registers; :meth:`rcq.march.adjoint.Replay.by_cells` does the same for the
 grid's corners in physical mode.
 
-Only the post-classified linear TF with the TF's colours and opacities the
-only parameters asked takes this path (the renderer decides,
-:attr:`rcq.renderer.VolumeRenderer.tf_explicit`); the rest (``pre``, the Phong
-coefficients, the grid's data) keeps the AD path.
+Only the post-classified linear TF takes this path, with the TF's colours or
+opacities asked and nothing else but the Phong coefficients (the renderer
+decides, :attr:`rcq.renderer.VolumeRenderer.tf_explicit`). The Phong
+coefficients' share goes through AD: the shaded colour is computed with them
+attached (the TF's colour detached) and :math:`w_c\cdot c'` back-propagated
+per sample, as the AD path does for everything. The rest (``pre``, the
+grid's data, the medium's scale) keeps the AD path.
 """
 
 from __future__ import annotations
@@ -121,7 +124,7 @@ def explicit_classifier(grid, opts, lights, tf, color, alpha):
             c = c * m
             if s is not None:
                 c += s
-        dc = dr.select((raw_c > 0.0) & (raw_c <= 1.0), m, 0.0)
+        dc = dr.select((raw_c > 0.0) & (raw_c <= 1.0), dr.detach(m), 0.0)
         da = dr.select((raw_a > 0.0) & (raw_a < 1.0), dr.rcp(1.0 - a), 0.0)
         return c, a, (k, k1, t, dc, da)
 
@@ -188,13 +191,17 @@ class TFAdjoint:
         dC, dT, C_N, C_N_err, T_N = replay.dC, replay.dT, replay.C, replay.C_err, replay.T
         drop_rest, drop, absolute, flush = replay.drop_rest, self.drop, self.absolute, self._flush
 
-        def step(state, tau, color, info):
+        def step(state, tau, color_ad, info):
             k, _, t, dc, da, r = info
             acc = state.inner
+            color = dr.detach(color_ad)
             new = inner.step(acc, tau, color)
             rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
             w_tau = -dT * T_N + dr.sum(dC * (new.transmittance() * color - rest))
             w_c = dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau, TAU_MAX)))
+            with dr.resume_grad():  # the Phong coefficients asked too: their share through AD
+                if dr.grad_enabled(color_ad):
+                    dr.backward_from(dr.sum(w_c * color_ad))
             gc = w_c * dc
             ga = dr.select(tau <= TAU_MAX, w_tau, 0.0) * (da * r)
             u = 1.0 - t
