@@ -42,6 +42,9 @@ def cases(res: int):
     out = list(scan_cases(res))
     phong = lambda scene: fit.tf_keys(scene) + [fit.find_key(mi.traverse(scene), k)  # noqa: E731
                                                for k in ("ambient", "diffuse", "specular", "shininess")]
+    for shading in ("none", "phong"):
+        out.append((f"mni pre {shading}: TF colours+opacities", lambda s=shading: load_scene(
+            rcq.scenes.path("mni.xml"), res=str(res), shading=s, order="pre"), fit.tf_keys))
     out.append(("mni post phong: TF + Phong coefficients",
                 lambda: load_scene(rcq.scenes.path("mni.xml"), res=str(res), shading="phong"), phong))
     for shading in ("none", "phong"):

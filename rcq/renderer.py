@@ -35,7 +35,7 @@ import numpy as np
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
 from rcq.march.adjoint import Replay
-from rcq.march.adjoint_tf import TFAdjoint, explicit_classifier
+from rcq.march.adjoint_tf import PreAdjoint, TFAdjoint, explicit_classifier, explicit_pre_classifier
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box, transition_table
 from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
@@ -543,7 +543,14 @@ class VolumeRenderer:
                             T, drop_rest=drop_rest)
             attached = plan.grid.lookup
             tf_inputs = self._tf_explicit_inputs(scene, plan)
-            if tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
+            rgba = None
+            if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
+                rgba = plan.classify.rgba
+                classify = explicit_pre_classifier(rgba)
+                replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
+                                       absolute=self.tf_explicit_absolute)
+                plan = dataclasses.replace(plan, classify=classify)
+            elif tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
                 tf = plan.opts.tf
                 replay.tf = TFAdjoint(tf.points.shape[0], drop=self.tf_explicit_drop,
                                       absolute=self.tf_explicit_absolute)
@@ -558,7 +565,12 @@ class VolumeRenderer:
                 replay.by_cells(rows)
                 plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
-            if replay.tf is not None:
+            if rgba is not None:
+                dr.eval(replay.tf.grad)
+                with dr.resume_grad():  # the classified grid's gradient through the classification (by AD)
+                    dr.backward_from(dr.sum(rgba.array * replay.tf.grad),
+                                     flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+            elif replay.tf is not None:
                 gc, ga = replay.tf.color_alpha()
                 dr.eval(gc, ga)
                 with dr.resume_grad():  # the points' gradient to the traversed arrays
@@ -583,17 +595,21 @@ class VolumeRenderer:
     tf_explicit_absolute = False
 
     def _tf_explicit_inputs(self, scene, plan) -> set | None:
-        """The parameters asked, where the explicit adjoint applies (post-classified linear TF, the TF's
-        colours or opacities asked, and nothing but them and the Phong coefficients); None: the AD path."""
+        """The parameters asked, where the explicit adjoint applies (a linear TF, post-classified or
+        pre-classified trilinear with clamped borders, the TF's colours or opacities asked, and nothing but
+        them and the Phong coefficients); None: the AD path."""
         inputs = set(self.gradient_inputs(scene))
         tf = getattr(plan.opts, "tf", None)
         # the Phong coefficients may be asked too: their share goes through AD (rcq.march.adjoint_tf)
         if not (self.tf_explicit and inputs & set(TF_ARRAYS) and inputs <= set(TF_ARRAYS) | set(PHONG_ARRAYS)
                 and isinstance(tf, _ArrayTF)
-                and tf._tf.kind == "linear" and plan.opts.order == "post"
-                and plan.classify is not None and plan.source is None):
+                and tf._tf.kind == "linear" and plan.classify is not None and plan.source is None):
             return None
-        return inputs
+        if plan.opts.order == "pre":  # trilinear with clamped borders (the cells of rcq.volume.lookup)
+            ok = (plan.opts.interpolation == "trilinear" and plan.grid.wrap == "clamp"
+                  and plan.grid.filter == "trilinear" and hasattr(plan.classify, "rgba"))
+            return inputs if ok else None
+        return inputs if plan.opts.order == "post" else None
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
     by_cells = True

@@ -1,5 +1,8 @@
 r"""The linear TF's explicit adjoint (rcq.march.adjoint_tf) against the replay through Dr.Jit's AD.
 
+Post-classified (the TF's partials per TF segment) and pre-classified trilinear (the classified grid's
+partials per cell, carried through the classification by AD in both).
+
 Both sum the same per-sample terms: the AD path scatter-adds each sample's
 eight gathers' adjoints, the explicit path sums them per TF segment in registers
 and scatter-adds the sums. Tolerance, derived: each term agrees to a few float32
@@ -114,6 +117,12 @@ CASES = {
     "skipping (empty blocks), phong": ({"tf": "linear", "tf_points": PTS_HARD, "shading": "phong"}, True, None),
     "error_target (the ray's own step)": ({"tf": "linear", "tf_points": PTS_HARD, "error_target": 0.02}, False,
                                            None),
+    "pre": ({"tf": "linear", "tf_points": PTS_HARD, "order": "pre"}, False, None),
+    "pre phong": ({"tf": "linear", "tf_points": PTS_HARD, "order": "pre", "shading": "phong"}, True, None),
+    "pre termination, jitter, f=3": ({"tf": "linear", "tf_points": PTS_HARD, "order": "pre", "termination": 0.3,
+                                      "jitter": True, "samples_per_voxel": 3.0}, False, 5),
+    "pre K=64": ({"tf": "linear", "tf_points": "K64", "order": "pre"}, False, None),
+    "pre skipping (empty blocks)": ({"tf": "linear", "tf_points": PTS_HARD, "order": "pre"}, False, None),
     "K=2": ({"tf": "linear", "tf_points": "K2"}, False, None),
     "K=64": ({"tf": "linear", "tf_points": "K64"}, False, None),
     "K=64 phong": ({"tf": "linear", "tf_points": "K64", "shading": "phong"}, True, None),
@@ -151,10 +160,11 @@ def test_explicit_tf_adjoint_equals_the_replay_through_ad(name, monkeypatch):
 
 
 @pytest.mark.parametrize("drop", range(8))
-def test_a_dropped_partial_is_detected(drop):
-    """Each of the eight partials (c_k rgb, a_k, c_k1 rgb, a_k1) matters: leaving one out moves the gradient
-    far beyond the tolerance above."""
-    integrator, _, _ = _case("post hard points")
+@pytest.mark.parametrize("order", ["post", "pre"])
+def test_a_dropped_partial_is_detected(drop, order):
+    """Each of the eight partials (post: c_k rgb, a_k, c_k1 rgb, a_k1; pre: the r, g, b, alpha of the first
+    two corners of the 8) matters: leaving one out moves the gradient far beyond the tolerance above."""
+    integrator, _, _ = _case("post hard points" if order == "post" else "pre")
     data = _data(np.random.default_rng(2))
     ad, _ = _render_grad(integrator, data, False)
     wrong, _ = _render_grad(integrator, data, True, drop=drop)

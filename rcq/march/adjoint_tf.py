@@ -52,13 +52,17 @@ against the TF's spacing (f samples per voxel), so most samples add in
 registers; :meth:`rcq.march.adjoint.Replay.by_cells` does the same for the
 grid's corners in physical mode.
 
-Only the post-classified linear TF takes this path, with the TF's colours or
-opacities asked and nothing else but the Phong coefficients (the renderer
-decides, :attr:`rcq.renderer.VolumeRenderer.tf_explicit`). The Phong
+The linear TF takes this path, with the TF's colours or opacities asked and
+nothing else but the Phong coefficients (the renderer decides,
+:attr:`rcq.renderer.VolumeRenderer.tf_explicit`). Post-classified, the Phong
 coefficients' share goes through AD: the shaded colour is computed with them
 attached (the TF's colour detached) and :math:`w_c\cdot c'` back-propagated
-per sample, as the AD path does for everything. The rest (``pre``, the
-grid's data, the medium's scale) keeps the AD path.
+per sample, as the AD path does for everything. Pre-classified (trilinear,
+clamped borders; :class:`PreAdjoint`), the replay gathers the classified
+grid's gradient per cell (its 8 corners' r, g, b, alpha in registers,
+scatter-added when the ray leaves the cell) and the classification carries it
+to the TF and the Phong coefficients by AD, once per voxel. The rest (Goss,
+other borders, the grid's data, the medium's scale) keeps the AD path.
 """
 
 from __future__ import annotations
@@ -71,6 +75,7 @@ import mitsuba as mi
 from rcq.optics.opacity import TAU_MAX, one_minus_exp
 from rcq.optics.shade import blinn_phong_factors
 from rcq.volume.gradient import gradient
+from rcq.volume.lookup import ChannelLookup, corner_weights
 
 NO_SEGMENT = 0xFFFFFFFF
 
@@ -214,5 +219,106 @@ class TFAdjoint:
             flush(state.k, state.g, ~same & (state.k != NO_SEGMENT))
             g = tuple(dr.select(same, gj, 0.0) + pj for gj, pj in zip(state.g, parts, strict=True))
             return TFState(new, k, g)
+
+        return step
+
+
+# -- pre-classified (trilinear): the classified grid's gradient by cells ------------------------------------
+@dataclass
+class CellRGBAState:
+    """The replay's loop state with the pre-classified explicit adjoint: the compositing state, the cell the
+    ray's last sample fell in (its base index in the padded grid, ``NO_SEGMENT`` before the first) and the
+    32 partials gathered for its 8 corners' r, g, b, alpha (corner after corner)."""
+
+    inner: object
+    base: mi.UInt32
+    g: tuple
+
+
+def explicit_pre_classifier(rgba: ChannelLookup):
+    """The pre classifier (trilinear) on the classified grid ``rgba`` (detached here), with ``explicit(p, x,
+    V) -> (colour, alpha, (base, w, da))``: the sample's cell, its weights and ``da`` =
+    :math:`\\partial(-\\ln(1-\\alpha))/\\partial\\alpha` (0 outside (0, 1), as Dr.Jit's clip in
+    :func:`~rcq.optics.opacity.neg_log1m` gives it). The same arithmetic as the primal's: the same bits."""
+    lookup = ChannelLookup(dr.detach(rgba.array), rgba.res, rgba.channels, rgba.wrap, rgba.filter)
+
+    def explicit(p, x, V):
+        (r, g, b, a), base, w = lookup.cell(p)
+        da = dr.select((a > 0.0) & (a < 1.0), dr.rcp(1.0 - a), 0.0)
+        return mi.Color3f(r, g, b), a, (base, w, da)
+
+    def classify(p, x, V):
+        c, a, _ = explicit(p, x, V)
+        return c, a
+
+    classify.explicit = explicit
+    classify.offsets = lookup.corner_offsets()
+    return classify
+
+
+class PreAdjoint:
+    r"""The pre-classified TF's explicit adjoint (trilinear, clamped borders): the gradient of the padded,
+    interleaved RGBA grid (:attr:`grad`, as the classified lookup's array), gathered per cell as
+    :meth:`rcq.march.adjoint.Replay.by_cells` gathers the data's; the renderer carries it back through the
+    classification (per voxel, by AD) to the TF's colours and opacities and the Phong coefficients.
+
+    A sample's colour is :math:`c = \sum_k w_k c_k` and its opacity :math:`lpha = \sum_k w_k lpha_k` over
+    its cell's corners (trilinear weights :math:`w_k`, :func:`~rcq.volume.lookup.corner_weights`), so
+    :math:`\partial\mathcal L/\partial c_k = w_k\,w_c` and :math:`\partial\mathcal L/\partiallpha_k = w_k\,
+    w_	au\,[	au \le 	au_{max}]\,r\,[0 < lpha < 1]/(1-lpha)` (the chain of the module docstring, with
+    no clip before the correction's own)."""
+
+    reduce_mode = None
+
+    def __init__(self, classify, size: int, drop: int | None = None, absolute: bool = False):
+        self.offsets = classify.offsets
+        self.grad = dr.zeros(mi.Float, size)
+        self.drop, self.absolute = drop, absolute
+
+    def wrap(self, acc):
+        n = dr.width(acc.tau)
+        return CellRGBAState(acc, dr.full(mi.UInt32, NO_SEGMENT, n), tuple(dr.zeros(mi.Float, n) for _ in range(32)))
+
+    def unwrap(self, state):
+        self._flush(state.base, state.g, state.base != NO_SEGMENT)
+        return state.inner
+
+    def compositor(self, comp):
+        return _TFCompositor(comp)
+
+    def _flush(self, base, g, active):
+        """Scatter-add the cell's partials: per corner its four channels, one 4-wide scatter-add."""
+        mode = self.reduce_mode
+        if mode is None:
+            mode = dr.ReduceMode.Expand if dr.backend_v(mi.Float) == dr.JitBackend.LLVM else dr.ReduceMode.Auto
+        for j, off in enumerate(self.offsets):
+            dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*g[4 * j:4 * j + 4]), base + off, active,
+                              mode=mode)
+
+    def stepper(self, replay, comp):
+        """``step(state, tau, color, info) -> state`` (``info``: ``(base, w, da, r)``); the weights as
+        :meth:`TFAdjoint.stepper` forms them."""
+        inner = comp
+        dC, dT, C_N, C_N_err, T_N = replay.dC, replay.dT, replay.C, replay.C_err, replay.T
+        drop_rest, drop, absolute, flush = replay.drop_rest, self.drop, self.absolute, self._flush
+
+        def step(state, tau, color, info):
+            base, w, da, r = info
+            acc = state.inner
+            new = inner.step(acc, tau, color)
+            rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
+            w_tau = -dT * T_N + dr.sum(dC * (new.transmittance() * color - rest))
+            w_c = dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau, TAU_MAX)))
+            ga = dr.select(tau <= TAU_MAX, w_tau, 0.0) * (da * r)
+            ch = (w_c.x, w_c.y, w_c.z, ga)
+            parts = [wk * c for wk in corner_weights(w) for c in ch]
+            if drop is not None:
+                parts[drop] = mi.Float(0.0)
+            if absolute:
+                parts = [dr.abs(pj) for pj in parts]
+            same = base == state.base
+            flush(state.base, state.g, ~same & (state.base != NO_SEGMENT))
+            g = tuple(dr.select(same, gj, 0.0) + pj for gj, pj in zip(state.g, parts, strict=True))
+            return CellRGBAState(new, base, g)
 
         return step

@@ -73,6 +73,7 @@ def pre_classifier(rgba_tex, interpolation: str):
             return mi.Color3f(r * inv, g * inv, b * inv), alpha
         return mi.Color3f(r, g, b), alpha
 
+    classify.rgba = rgba_tex  # the classified grid (the TF's explicit adjoint reads it: rcq.march.adjoint_tf)
     return classify
 
 

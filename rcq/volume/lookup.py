@@ -183,6 +183,21 @@ class ChannelLookup:
         return [_trilinear(lambda idx, c=c: dr.gather(mi.Float, self.array, idx * C + c), base, w, self.strides)
                 for c in range(C)]
 
+    def cell(self, p):
+        """``(channels, base, (fx, fy, fz))`` (clamped borders, trilinear: as :meth:`eval`, the same bits):
+        the C channels at unit-cube points p, the base index of their cell in the padded grid and the
+        weights; channel c's derivative in corner ``CORNERS[k]`` is ``corner_weights(w)[k]`` (the
+        explicit adjoint of the pre-classified TF, :mod:`rcq.march.adjoint_tf`)."""
+        C = self.channels
+        base, w = _cell(p, self.res, self.strides)
+        return [_trilinear(lambda idx, c=c: dr.gather(mi.Float, self.array, idx * C + c), base, w, self.strides)
+                for c in range(C)], base, w
+
+    def corner_offsets(self):
+        """The eight corners' offsets (in voxels) from a cell's base, in the order of :func:`corner_weights`."""
+        _, sy, sz = self.strides
+        return (0, 1, sy, sy + 1, sz, sz + 1, sz + sy, sz + sy + 1)
+
     def channel_host(self, c: int) -> np.ndarray:
         """Channel c of the unpadded grid, (Z, Y, X) float32 on the host."""
         X, Y, Z = self.res
