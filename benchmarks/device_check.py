@@ -197,6 +197,32 @@ def _gradient(variant: str, data, res: int, **integ):
     return grad, times["forward"], times["gradient"]
 
 
+def _tf_gradient(variant: str, data, res: int, explicit: bool, **integ):
+    """The gradient of sum(w * image) in the TF's colours and opacities (NumPy, concatenated), by the explicit
+    TF adjoint (rcq.march.adjoint_tf) or through AD (``VolumeRenderer.tf_explicit``)."""
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    options = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF, **integ}
+    d = volume_scene(data, res=res, integrator=options)
+    d["sensor"]["sampler"] = {"type": "stratified", "sample_count": 1, "jitter": False}
+    scene = mi.load_dict(d)
+    scene.integrator().renderer.tf_explicit = explicit
+    params = mi.traverse(scene)
+    keys = [k for k in params.keys() if k.endswith(("tf_points_color", "tf_points_alpha"))]
+    w = mi.TensorXf(np.random.default_rng(0).uniform(0, 1, (res, res, 3)).astype(np.float32))
+    for k in keys:
+        dr.enable_grad(params[k])
+    params.update()
+    img = mi.render(scene, params=params, spp=1)
+    dr.backward(dr.sum(img * w))
+    return np.concatenate([np.array(dr.grad(params[k])).ravel() for k in keys])
+
+
 def scene_of(frame):
     return frame.scene
 
@@ -347,6 +373,20 @@ def main(argv=None) -> int:
         out["checks"].append({"gradient": integ, "max_rel_vs_llvm": err, "passed": passed})
         print(f"{args.variant} gradient against llvm_ad_rgb, {integ}: max |difference| / max |g| {err:.2e} "
               f"{'ok' if passed else 'FAILED'}", flush=True)
+    # The TF's explicit adjoint (issue 17, rcq.march.adjoint_tf): its scatter-adds are atomics on the GPU
+    # (Auto); against the AD replay on the device, and against the CPU's
+    for integ in ({"order": "post"}, {"order": "post", "shading": "phong"}, {"order": "pre"}):
+        ad = _tf_gradient(args.variant, small, 32, False, **integ)
+        ex = _tf_gradient(args.variant, small, 32, True, **integ)
+        ref = _tf_gradient("llvm_ad_rgb", small, 32, True, **integ)
+        err = float(abs(ex - ad).max() / abs(ad).max())
+        err_cpu = float(abs(ex - ref).max() / abs(ref).max())
+        passed = err < 1e-4 and err_cpu < 1e-4
+        ok &= passed
+        out["checks"].append({"tf_explicit": integ, "max_rel_vs_ad": err, "max_rel_vs_llvm": err_cpu,
+                              "passed": passed})
+        print(f"{args.variant} explicit TF gradient, {integ}: against AD {err:.2e}, against llvm_ad_rgb "
+              f"{err_cpu:.2e} {'ok' if passed else 'FAILED'}", flush=True)
     # Gradients keep empty-space skipping where it is exact (rcq.march.skip.empty_blocks, "Gradients"): on the
     # device too the gradient with skipping is the one without (the same terms; atomics add them in any order)
     for integ in ({"order": "post"}, {"order": "pre"}):
