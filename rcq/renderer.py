@@ -35,7 +35,13 @@ import numpy as np
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
 from rcq.march.adjoint import Replay
-from rcq.march.adjoint_tf import PreAdjoint, TFAdjoint, explicit_classifier, explicit_pre_classifier
+from rcq.march.adjoint_tf import (
+    PreAdjoint,
+    TFAdjoint,
+    classification_adjoint,
+    explicit_classifier,
+    explicit_pre_classifier,
+)
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box, transition_table
 from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
@@ -565,13 +571,22 @@ class VolumeRenderer:
                 replay.by_cells(rows)
                 plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
-            if rgba is not None:
+            # the classification's adjoint: written out where only the TF is asked and it is unshaded (with
+            # Phong the written-out pass recomputes every voxel's gradient: measured no faster than AD's)
+            if rgba is not None and not (tf_inputs <= set(TF_ARRAYS) and plan.opts.shading == "none"):
                 dr.eval(replay.tf.grad)
                 with dr.resume_grad():  # the classified grid's gradient through the classification (by AD)
                     dr.backward_from(dr.sum(rgba.array * replay.tf.grad),
                                      flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             elif replay.tf is not None:
-                gc, ga = replay.tf.color_alpha()
+                if rgba is not None:  # the classification's adjoint written out (rcq.march.adjoint_tf)
+                    dr.eval(replay.tf.grad)
+                    tf = plan.opts.tf
+                    lights, view = self._lights_and_view(scene)
+                    gc, ga = classification_adjoint(plan.grid, plan.opts, lights, view, tf._tf, tf._color,
+                                                    tf._alpha, replay.tf.grad, tf.points.shape[0])
+                else:
+                    gc, ga = replay.tf.color_alpha()
                 dr.eval(gc, ga)
                 with dr.resume_grad():  # the points' gradient to the traversed arrays
                     loss = dr.zeros(mi.Float, 1)

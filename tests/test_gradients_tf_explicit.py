@@ -258,3 +258,65 @@ def test_with_the_phong_coefficients_asked_too(name):
         print(f"{name} {key}: |ex - ad| / |ad| = {err / max(float(np.abs(g_ad).max()), 1e-30):.2e}")
         assert float(np.abs(g_ad).max()) > 1e-4, key
         assert err <= 1e-5 * float(np.abs(g_ad).max()), key
+
+
+def _classification_grads(scene, G, written_out, monkeypatch=None):
+    """The TF's gradient of sum(G * classified grid): by adjoint_tf.classification_adjoint, or by Dr.Jit's AD
+    of rcq.volume.classify.classify_voxels (the AD path's own pass)."""
+    from rcq.renderer import _AttachedOptions
+    from rcq.volume.classify import classify_voxels
+    from rcq.volume.lookup import PAD
+
+    R = scene.integrator().renderer
+    params = mi.traverse(scene)
+    for k in KEYS:
+        dr.enable_grad(params[k])
+    params.update()
+    inputs = R.gradient_inputs(scene)
+    grid = R.grid(scene)
+    with dr.resume_grad():
+        opts = _AttachedOptions(R.options, inputs)
+        tf = opts.tf
+        if written_out:
+            gc, ga = adjoint_tf.classification_adjoint(grid, opts, (), (0.0, 0.0, 1.0), tf._tf, tf._color, tf._alpha,
+                                                       G, tf.points.shape[0])
+            return [np.array(gc, dtype=np.float64), np.array(ga, dtype=np.float64)]
+        flat = classify_voxels(grid, opts, (), (0.0, 0.0, 1.0), pad=PAD)
+        dr.backward_from(dr.sum(flat * G))
+    return [np.array(dr.grad(params[k]), dtype=np.float64) for k in KEYS]
+
+
+def test_the_classification_adjoint_equals_ad_of_the_classification(monkeypatch):
+    """Pre-classified, unshaded: the classified grid's gradient carried to the TF's colours and opacities
+    written out (per padded voxel: its segment, weight and clips) against Dr.Jit's AD of classify_voxels,
+    on a grid holding control-point values exactly, values below the first and above the last point, and
+    a flat opaque stretch (opacity 1 at two points). The same terms summed in another order: within
+    (10 + 2n) eps of the magnitudes' sum, n the padded voxels. Can-fail: the lookup's weight t dropped
+    from the adjoint (the second point's share lost) is detected."""
+    data = _data(np.random.default_rng(4))
+    data[0, 0, :4] = [0.1, 0.5, 0.6, 0.9]  # the points themselves
+    data[1, 1, :2] = [0.95, 1.0]  # above the last
+    d = grid_scene(data, integrator={"type": "raycast", "tf": "linear", "tf_points": PTS_HARD, "order": "pre"},
+                   res=(4, 4), env=ENV)
+    scene = mi.load_dict(d)
+    from rcq.volume.lookup import PAD
+
+    n = int(np.prod(np.array(data.shape) + 2 * PAD))
+    G = mi.Float(np.random.default_rng(6).uniform(-1, 1, 4 * n).astype(np.float32))
+    ad = _classification_grads(scene, G, False)
+    ex = _classification_grads(mi.load_dict(d), G, True)
+    S = _classification_grads(mi.load_dict(d), dr.abs(G), True)
+    for key, a, e, s in zip(KEYS, ad, ex, S, strict=True):
+        assert np.abs(a).max() > 1.0, key
+        err = np.abs(e - a)
+        print(f"classification {key}: max|ex - ad| / max|ad| = {err.max() / np.abs(a).max():.2e}")
+        assert np.all(err <= (10 + 2 * n) * EPS * s + 1e-30), key
+    orig = LinearTF.lookup_arrays
+
+    def without_t(self, v, color, alpha):
+        k, k1, t, raw_c, raw_a = orig(self, v, color, alpha)
+        return k, k1, t * 0.0, raw_c, raw_a
+
+    monkeypatch.setattr(LinearTF, "lookup_arrays", without_t)
+    wrong = _classification_grads(mi.load_dict(d), G, True)
+    assert max(np.abs(w - a).max() / np.abs(a).max() for w, a in zip(wrong, ad, strict=True)) > 0.05

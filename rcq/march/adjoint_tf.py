@@ -61,7 +61,8 @@ per sample, as the AD path does for everything. Pre-classified (trilinear,
 clamped borders; :class:`PreAdjoint`), the replay gathers the classified
 grid's gradient per cell (its 8 corners' r, g, b, alpha in registers,
 scatter-added when the ray leaves the cell) and the classification carries it
-to the TF and the Phong coefficients by AD, once per voxel. The rest (Goss,
+to the TF once per voxel (:func:`classification_adjoint`, unshaded; by AD with
+Phong and for the Phong coefficients). The rest (Goss,
 other borders, the grid's data, the medium's scale) keeps the AD path.
 """
 
@@ -74,8 +75,9 @@ import mitsuba as mi
 
 from rcq.optics.opacity import TAU_MAX, one_minus_exp
 from rcq.optics.shade import blinn_phong_factors
+from rcq.volume.classify import voxel_values
 from rcq.volume.gradient import gradient
-from rcq.volume.lookup import ChannelLookup, corner_weights
+from rcq.volume.lookup import PAD, ChannelLookup, corner_weights
 
 NO_SEGMENT = 0xFFFFFFFF
 
@@ -260,7 +262,9 @@ class PreAdjoint:
     r"""The pre-classified TF's explicit adjoint (trilinear, clamped borders): the gradient of the padded,
     interleaved RGBA grid (:attr:`grad`, as the classified lookup's array), gathered per cell as
     :meth:`rcq.march.adjoint.Replay.by_cells` gathers the data's; the renderer carries it back through the
-    classification (per voxel, by AD) to the TF's colours and opacities and the Phong coefficients.
+    classification to the TF's colours and opacities, written out where only they are asked and the
+    classification is unshaded (:func:`classification_adjoint`), else by AD (the Phong coefficients; with
+    Phong the written-out pass would recompute every voxel's gradient, measured no faster).
 
     A sample's colour is :math:`c = \sum_k w_k c_k` and its opacity :math:`lpha = \sum_k w_k lpha_k` over
     its cell's corners (trilinear weights :math:`w_k`, :func:`~rcq.volume.lookup.corner_weights`), so
@@ -322,3 +326,35 @@ class PreAdjoint:
             return CellRGBAState(new, base, g)
 
         return step
+
+
+def classification_adjoint(grid, opts, lights, view, tf, color, alpha, grad_rgba, K: int):
+    r"""The TF's gradient, ``(mi.Color3f, mi.Float)`` of K entries, from the padded pre-classified grid's
+    (``grad_rgba``, 4 per voxel, :attr:`PreAdjoint.grad`): the classification's adjoint written out, per voxel
+    as the module docstring's chain per sample, without the opacity correction (a voxel stores
+    :math:`lpha = \operatorname{clip}(\hat a, 0, 1)`: derivative :math:`[0 < \hat a \le 1]`) and with the
+    voxel's shading factor m (:func:`~rcq.optics.shade.blinn_phong_factors`, the view fixed as the
+    classification fixes it). The same voxels as :func:`rcq.volume.classify.classify_voxels` (padding
+    included: each padded voxel is classified, and read, on its own); the partials of each voxel's two
+    points are scatter-added (two 4-wide scatter-adds)."""
+    color, alpha = dr.detach(color), dr.detach(alpha)
+    v, g, x = voxel_values(grid, opts, PAD)
+    k, k1, t, raw_c, _raw_a = tf.lookup_arrays(v, color, alpha)
+    m = 1.0
+    if opts.shading == "phong":
+        m, _ = blinn_phong_factors(g, mi.Vector3f(*view), x, lights, opts.phong)
+        m = dr.detach(m)
+    n = dr.width(v)
+    idx = dr.arange(mi.UInt32, n) * 4
+    G = [dr.gather(mi.Float, grad_rgba, idx + j) for j in range(4)]
+    gc = mi.Color3f(G[0], G[1], G[2]) * dr.select((raw_c > 0.0) & (raw_c <= 1.0), m, 0.0)
+    ga = dr.select((_raw_a > 0.0) & (_raw_a <= 1.0), G[3], 0.0)
+    out = dr.zeros(mi.Float, 4 * K)
+    mode = dr.ReduceMode.Expand if dr.backend_v(mi.Float) == dr.JitBackend.LLVM else dr.ReduceMode.Auto
+    u = 1.0 - t
+    for where, wt in ((k, u), (k1, t)):
+        dr.scatter_reduce(dr.ReduceOp.Add, out, mi.Vector4f(gc.x * wt, gc.y * wt, gc.z * wt, ga * wt), where,
+                          mode=mode)
+    i = dr.arange(mi.UInt32, K) * 4
+    o = [dr.gather(mi.Float, out, i + j) for j in range(4)]
+    return mi.Color3f(o[0], o[1], o[2]), o[3]

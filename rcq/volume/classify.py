@@ -175,6 +175,17 @@ def classify_voxels_ref(grid: Grid, opts: RaycastOptions, lights, view) -> np.nd
     return np.concatenate([rgb, alpha[..., None]], axis=-1)
 
 
+def voxel_values(grid: Grid, opts: RaycastOptions, pad: int = 0):
+    """``(v, g, x)`` of every voxel as :func:`classify_voxels` reads them (padded by ``pad``): the value,
+    the world gradient (None where the options need none) and the world point."""
+    u, x = _voxel_points(grid, pad)
+    if opts.needs_gradient:
+        v, g = gradient(grid.lookup, u, grid.resolution, _matrix3(grid), with_value=True)
+    else:
+        v, g = grid.lookup.eval(u)[0], None
+    return v, g, x
+
+
 def classified_lookup(grid: Grid, opts: RaycastOptions, lights, view) -> ChannelLookup:
     """The pre-classified grid as a 4-channel lookup, 16 bytes per voxel, padded
     like the data grid (:mod:`rcq.volume.lookup`)."""
