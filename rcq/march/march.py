@@ -38,7 +38,7 @@ import mitsuba as mi
 from rcq.march import segments
 from rcq.march.adaptive import F_MAX, step_length
 from rcq.march.intervals import local_ray
-from rcq.march.skip import Skipper, occupied_interval, visit_range
+from rcq.march.skip import Skipper, jump_gaps, occupied_interval, visit_range
 from rcq.optics.opacity import neg_log1m, segment_opacity_f64
 from rcq.options import RaycastOptions
 from rcq.volume.grid import Grid
@@ -175,7 +175,8 @@ def _step(plan: MarchPlan, a, b, t0, t1, active):
     h, opts = plan.grid.voxel_length, plan.opts
     if plan.skipper is None or plan.skipper.rates is None:
         return dr.opaque(mi.Float, h / opts.samples_per_voxel), dr.opaque(mi.Float, opts.samples_per_voxel / h), None
-    *walked, sum_a, sum_b = occupied_interval(plan.skipper, a, b, t0, t1, active, rates=True)
+    *walked, sum_a, sum_b = occupied_interval(plan.skipper, a, b, t0, t1, active, rates=True,
+                                              count=opts.skip_gaps)
     dt = step_length(sum_a, sum_b, dr.opaque(mi.Float, opts.error_target), dr.opaque(mi.Float, h / F_MAX),
                      dr.opaque(mi.Float, h / opts.samples_per_voxel), xp=dr)
     return dt, dr.rcp(dt), walked
@@ -220,13 +221,18 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
                                   classify is not None and corrected) if comp.uses_alpha else None
 
     # Segments to visit: j_lo <= j < j_hi, less a gap that the visit order i
-    # (j = i front to back, n - 1 - i back to front) jumps from gap_from to gap_to.
-    j_lo, j_hi, gap_from, gap_to = mi.Float(0.0), n, None, None
+    # (j = i front to back, n - 1 - i back to front) jumps from gap_from to gap_to (skip_gaps K > 1:
+    # K gaps, tuples of K; rcq.march.skip.jump_gaps). With Skipper.every_gap, every gap instead, found
+    # as the counter reaches it: ``lazy`` is the walk's state (loop state) and ``advance`` its step
+    # (rcq.march.skip.gap_walker).
+    j_lo, j_hi, gap_from, gap_to, lazy, advance = mi.Float(0.0), n, None, None, None, None
     if plan.skipper is not None and plan.skipper.skips:
         # pre-integrated segments carry their end value: no jumps
-        j_lo, j_hi, gap_from, gap_to, active = visit_range(
+        j_lo, j_hi, gap_from, gap_to, active, walker = visit_range(
             plan.skipper, a, b, t0, t1, inv_dt, offset, n, active, reverse=reverse,
-            jump_gap=table_lookup is None, walked=walked)
+            jump_gap=table_lookup is None, walked=walked, every_gap=plan.skipper.every_gap, count=opts.skip_gaps)
+        if walker is not None:
+            lazy, advance = walker
 
     # Every other empty block: a per-sample jump over the rest of the block the next segment begins in.
     jump = None
@@ -273,7 +279,9 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             # the next visit's counter, as the loop's end would step it (and then takes it from here)
             i_next = i + 1.0
             if gap_from is not None:
-                i_next = dr.select(i_next == gap_from, gap_to, i_next)
+                i_next = jump_gaps(i_next, gap_from, gap_to)
+            if advance is not None:
+                i_next, lazy = advance(i_next, lazy, active)
             if jump is not None:
                 i_next = jump(i_next)
             s_next, e_next = segments.bounds(n - 1.0 - i_next if reverse else i_next, t0, t1, dt, n, offset)
@@ -295,7 +303,9 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
         else:
             i += 1.0
             if gap_from is not None:
-                i = dr.select(i == gap_from, gap_to, i)
+                i = jump_gaps(i, gap_from, gap_to)
+            if advance is not None:
+                i, lazy = advance(i, lazy, active)
             if jump is not None:
                 i = jump(i)
         active &= i < i_end
@@ -316,8 +326,9 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
     the single-scattering source is evaluated detached (its shadow march is a
     loop of its own) and ``after(w_c)`` back-propagates the replay's colour
     weight through the shadow marches. ``tf_explicit`` (the linear TF's explicit
-    adjoint, :mod:`rcq.march.adjoint_tf`): ``after`` is the lookup's ``(k, k1, t,
-    dc, da)`` and the step ratio r. ``after`` is None otherwise.
+    adjoint, :mod:`rcq.march.adjoint_tf`): ``after`` is what the classifier's
+    ``explicit`` gives for the chain (post: ``(k, k1, t, dc, da)``; pre: ``(base,
+    w, da)``) and the step ratio r. ``after`` is None otherwise.
     """
     alpha, after = None, None
     if table_lookup is not None:
