@@ -35,6 +35,13 @@ import numpy as np
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
 from rcq.march.adjoint import Replay
+from rcq.march.adjoint_tf import (
+    PreAdjoint,
+    TFAdjoint,
+    classification_adjoint,
+    explicit_classifier,
+    explicit_pre_classifier,
+)
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box, transition_table
 from rcq.march.lights import scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
@@ -558,7 +565,22 @@ class VolumeRenderer:
             # derivative; a gradient stencil, Phong's, stays with AD)
             tf_cells = (self.tf_by_cells and C is not None and self.options.order == "post"
                         and not self.options.needs_gradient and getattr(plan.classify, "with_slopes", None) is not None)
-            if self.by_cells and (C is None or tf_cells) and set(inputs) == {"sigma_t.data"} \
+            tf_inputs = self._tf_explicit_inputs(inputs, plan)
+            rgba = None
+            if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
+                rgba = plan.classify.rgba
+                classify = explicit_pre_classifier(rgba)
+                replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
+                                       absolute=self.tf_explicit_absolute)
+                plan = dataclasses.replace(plan, classify=classify)
+            elif tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
+                tf = plan.opts.tf
+                replay.tf = TFAdjoint(tf.points.shape[0], drop=self.tf_explicit_drop,
+                                      absolute=self.tf_explicit_absolute)
+                lights, _ = self._lights_and_view(scene)
+                plan = dataclasses.replace(plan, classify=explicit_classifier(plan.grid, plan.opts, lights, tf._tf,
+                                                                              tf._color, tf._alpha))
+            elif self.by_cells and (C is None or tf_cells) and set(inputs) == {"sigma_t.data"} \
                     and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
                 # physical absorption or TF mode: the explicit adjoint, gathered per cell (Replay.by_cells), from
                 # the detached lookup (the same float32 values, padded the same way)
@@ -571,6 +593,29 @@ class VolumeRenderer:
                 replay.by_cells(rows, packed=self.packed_cells, samples=samples)
                 plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
+            # the classification's adjoint: written out where only the TF is asked and it is unshaded (with
+            # Phong the written-out pass recomputes every voxel's gradient: measured no faster than AD's)
+            if rgba is not None and not (tf_inputs <= set(TF_ARRAYS) and plan.opts.shading == "none"):
+                dr.eval(replay.tf.grad)
+                with dr.resume_grad():  # the classified grid's gradient through the classification (by AD)
+                    dr.backward_from(dr.sum(rgba.array * replay.tf.grad),
+                                     flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+            elif replay.tf is not None:
+                if rgba is not None:  # the classification's adjoint written out (rcq.march.adjoint_tf)
+                    dr.eval(replay.tf.grad)
+                    tf = plan.opts.tf
+                    lights, view = self._lights_and_view(scene)
+                    gc, ga = classification_adjoint(plan.grid, plan.opts, lights, view, tf._tf, tf._color,
+                                                    tf._alpha, replay.tf.grad, tf.points.shape[0])
+                else:
+                    gc, ga = replay.tf.color_alpha()
+                dr.eval(gc, ga)
+                with dr.resume_grad():  # the points' gradient to the traversed arrays
+                    loss = dr.zeros(mi.Float, 1)
+                    for key, value, grad in zip(TF_ARRAYS, (tf._color, tf._alpha), (gc, ga), strict=True):
+                        if key in tf_inputs:
+                            loss += dr.sum(dr.sum(value * grad))
+                    dr.backward_from(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             tensor = getattr(attached, "leaf_of", None)
             padded = replay.cells
             if padded is None and tensor is not None:
@@ -586,6 +631,31 @@ class VolumeRenderer:
                         dr.backward_from(dr.sum(attached.array * padded),
                                          flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             dr.eval()
+
+    #: the post-classified linear TF's colours and opacities by their explicit adjoint
+    #: (:mod:`rcq.march.adjoint_tf`); False: through Dr.Jit's AD inside the replay
+    tf_explicit = True
+    #: tests only: a partial the explicit TF adjoint leaves out (:class:`rcq.march.adjoint_tf.TFAdjoint`)
+    tf_explicit_drop = None
+    #: tests only: the explicit TF adjoint sums the terms' magnitudes (a tolerance's scale)
+    tf_explicit_absolute = False
+
+    def _tf_explicit_inputs(self, inputs, plan) -> set | None:
+        """The parameters asked, where the explicit adjoint applies (a linear TF, post-classified or
+        pre-classified trilinear with clamped borders, the TF's colours or opacities asked, and nothing but
+        them and the Phong coefficients); None: the AD path."""
+        inputs = set(inputs)
+        tf = getattr(plan.opts, "tf", None)
+        # the Phong coefficients may be asked too: their share goes through AD (rcq.march.adjoint_tf)
+        if not (self.tf_explicit and inputs & set(TF_ARRAYS) and inputs <= set(TF_ARRAYS) | set(PHONG_ARRAYS)
+                and isinstance(tf, _ArrayTF)
+                and tf._tf.kind == "linear" and plan.classify is not None and plan.source is None):
+            return None
+        if plan.opts.order == "pre":  # trilinear with clamped borders (the cells of rcq.volume.lookup)
+            ok = (plan.opts.interpolation == "trilinear" and plan.grid.wrap == "clamp"
+                  and plan.grid.filter == "trilinear" and hasattr(plan.classify, "rgba"))
+            return inputs if ok else None
+        return inputs if plan.opts.order == "post" else None
 
     def _forward_primal(self, scene, inputs: dict):
         """The forward render's own plan for the gradient's primal march, where it composites the same
