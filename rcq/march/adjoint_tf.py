@@ -83,17 +83,46 @@ NO_SEGMENT = 0xFFFFFFFF
 
 
 @dataclass
-class TFState:
-    """The replay's loop state with the explicit TF adjoint: the compositing state, the TF segment the
-    ray's last sample fell in (``NO_SEGMENT`` before the first) and the eight partials gathered for it."""
+class RunState:
+    """The replay's loop state with an explicit adjoint: the compositing state, the run's key (the TF
+    segment the ray's last sample fell in, or the cell it lay in: its base index in the padded grid;
+    ``NO_SEGMENT`` before the first) and the partials gathered while the key stays the same."""
 
     inner: object
-    k: mi.UInt32
+    key: mi.UInt32
     g: tuple
 
 
+class _RunSums:
+    """What both explicit adjoints share: the loop state's wrapping, the flush at the end, the compositor
+    seen through :class:`RunState` and the scatter-adds' mode. A subclass sets :attr:`PARTS` and
+    ``_flush(key, g, active)``."""
+
+    #: how the scatter-adds run; None: Expand on the CPU (a copy of the target per thread, where a point's
+    #: or corner's four entries go as one packet scatter-add, ``dr.JitFlag.PacketOps``), Dr.Jit's choice on
+    #: the GPU (atomics)
+    reduce_mode = None
+    PARTS = 0
+
+    def _mode(self):
+        if self.reduce_mode is not None:
+            return self.reduce_mode
+        return dr.ReduceMode.Expand if dr.backend_v(mi.Float) == dr.JitBackend.LLVM else dr.ReduceMode.Auto
+
+    def wrap(self, acc):
+        n = dr.width(acc.tau)
+        return RunState(acc, dr.full(mi.UInt32, NO_SEGMENT, n), tuple(dr.zeros(mi.Float, n) for _ in range(self.PARTS)))
+
+    def unwrap(self, state):
+        self._flush(state.key, state.g, state.key != NO_SEGMENT)
+        return state.inner
+
+    def compositor(self, comp):
+        return _TFCompositor(comp)
+
+
 class _TFCompositor:
-    """The compositor seen through :class:`TFState` (the loop's ``alive`` reads the compositing state)."""
+    """The compositor seen through :class:`RunState` (the loop's ``alive`` reads the compositing state)."""
 
     def __init__(self, comp):
         self.comp, self.reverse, self.uses_alpha = comp, comp.reverse, comp.uses_alpha
@@ -146,14 +175,11 @@ def explicit_classifier(grid, opts, lights, tf, color, alpha):
     return classify
 
 
-class TFAdjoint:
+class TFAdjoint(_RunSums):
     """The explicit adjoint's host side (not loop state): :attr:`grad` (``mi.Float``, 4K entries: r, g,
     b, alpha of each point) receives the gradient."""
 
-    #: how the scatter-adds run; None: Expand on the CPU (a copy of the 4K entries per thread, where the
-    #: four entries of a point go as one packet scatter-add, ``dr.JitFlag.PacketOps``), Dr.Jit's choice on
-    #: the GPU (atomics)
-    reduce_mode = None
+    PARTS = 8
 
     def __init__(self, K: int, drop: int | None = None, absolute: bool = False):
         self.K = K
@@ -169,23 +195,10 @@ class TFAdjoint:
         g = [dr.gather(mi.Float, self.grad, i + j) for j in range(4)]
         return mi.Color3f(g[0], g[1], g[2]), g[3]
 
-    def wrap(self, acc):
-        n = dr.width(acc.tau)
-        return TFState(acc, dr.full(mi.UInt32, NO_SEGMENT, n), tuple(dr.zeros(mi.Float, n) for _ in range(8)))
-
-    def unwrap(self, state):
-        self._flush(state.k, state.g, state.k != NO_SEGMENT)
-        return state.inner
-
-    def compositor(self, comp):
-        return _TFCompositor(comp)
-
     def _flush(self, k, g, active):
         """Scatter-add the partials of segment k: the four entries (r, g, b, alpha) of point k and of
         point k1 = min(k + 1, K - 1), each one 4-wide scatter-add (a packet store on the CPU)."""
-        mode = self.reduce_mode
-        if mode is None:
-            mode = dr.ReduceMode.Expand if dr.backend_v(mi.Float) == dr.JitBackend.LLVM else dr.ReduceMode.Auto
+        mode = self._mode()
         k1 = dr.minimum(k + 1, self.K - 1)
         for idx, part in ((k, g[:4]), (k1, g[4:])):
             dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*part), idx, active, mode=mode)
@@ -217,26 +230,15 @@ class TFAdjoint:
                 parts[drop] = mi.Float(0.0)
             if absolute:
                 parts = [dr.abs(pj) for pj in parts]
-            same = k == state.k
-            flush(state.k, state.g, ~same & (state.k != NO_SEGMENT))
+            same = k == state.key
+            flush(state.key, state.g, ~same & (state.key != NO_SEGMENT))
             g = tuple(dr.select(same, gj, 0.0) + pj for gj, pj in zip(state.g, parts, strict=True))
-            return TFState(new, k, g)
+            return RunState(new, k, g)
 
         return step
 
 
 # -- pre-classified (trilinear): the classified grid's gradient by cells ------------------------------------
-@dataclass
-class CellRGBAState:
-    """The replay's loop state with the pre-classified explicit adjoint: the compositing state, the cell the
-    ray's last sample fell in (its base index in the padded grid, ``NO_SEGMENT`` before the first) and the
-    32 partials gathered for its 8 corners' r, g, b, alpha (corner after corner)."""
-
-    inner: object
-    base: mi.UInt32
-    g: tuple
-
-
 def explicit_pre_classifier(rgba: ChannelLookup):
     """The pre classifier (trilinear) on the classified grid ``rgba`` (detached here), with ``explicit(p, x,
     V) -> (colour, alpha, (base, w, da))``: the sample's cell, its weights and ``da`` =
@@ -258,7 +260,7 @@ def explicit_pre_classifier(rgba: ChannelLookup):
     return classify
 
 
-class PreAdjoint:
+class PreAdjoint(_RunSums):
     r"""The pre-classified TF's explicit adjoint (trilinear, clamped borders): the gradient of the padded,
     interleaved RGBA grid (:attr:`grad`, as the classified lookup's array), gathered per cell as
     :meth:`rcq.march.adjoint.Replay.by_cells` gathers the data's; the renderer carries it back through the
@@ -266,35 +268,22 @@ class PreAdjoint:
     classification is unshaded (:func:`classification_adjoint`), else by AD (the Phong coefficients; with
     Phong the written-out pass would recompute every voxel's gradient, measured no faster).
 
-    A sample's colour is :math:`c = \sum_k w_k c_k` and its opacity :math:`lpha = \sum_k w_k lpha_k` over
+    A sample's colour is :math:`c = \sum_k w_k c_k` and its opacity :math:`\alpha = \sum_k w_k \alpha_k` over
     its cell's corners (trilinear weights :math:`w_k`, :func:`~rcq.volume.lookup.corner_weights`), so
-    :math:`\partial\mathcal L/\partial c_k = w_k\,w_c` and :math:`\partial\mathcal L/\partiallpha_k = w_k\,
-    w_	au\,[	au \le 	au_{max}]\,r\,[0 < lpha < 1]/(1-lpha)` (the chain of the module docstring, with
+    :math:`\partial\mathcal L/\partial c_k = w_k\,w_c` and :math:`\partial\mathcal L/\partial\alpha_k = w_k\,
+    w_\tau\,[\tau \le \tau_{max}]\,r\,[0 < \alpha < 1]/(1-\alpha)` (the chain of the module docstring, with
     no clip before the correction's own)."""
 
-    reduce_mode = None
+    PARTS = 32  # 8 corners' r, g, b, alpha, corner after corner
 
     def __init__(self, classify, size: int, drop: int | None = None, absolute: bool = False):
         self.offsets = classify.offsets
         self.grad = dr.zeros(mi.Float, size)
         self.drop, self.absolute = drop, absolute
 
-    def wrap(self, acc):
-        n = dr.width(acc.tau)
-        return CellRGBAState(acc, dr.full(mi.UInt32, NO_SEGMENT, n), tuple(dr.zeros(mi.Float, n) for _ in range(32)))
-
-    def unwrap(self, state):
-        self._flush(state.base, state.g, state.base != NO_SEGMENT)
-        return state.inner
-
-    def compositor(self, comp):
-        return _TFCompositor(comp)
-
     def _flush(self, base, g, active):
         """Scatter-add the cell's partials: per corner its four channels, one 4-wide scatter-add."""
-        mode = self.reduce_mode
-        if mode is None:
-            mode = dr.ReduceMode.Expand if dr.backend_v(mi.Float) == dr.JitBackend.LLVM else dr.ReduceMode.Auto
+        mode = self._mode()
         for j, off in enumerate(self.offsets):
             dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*g[4 * j:4 * j + 4]), base + off, active,
                               mode=mode)
@@ -320,10 +309,10 @@ class PreAdjoint:
                 parts[drop] = mi.Float(0.0)
             if absolute:
                 parts = [dr.abs(pj) for pj in parts]
-            same = base == state.base
-            flush(state.base, state.g, ~same & (state.base != NO_SEGMENT))
+            same = base == state.key
+            flush(state.key, state.g, ~same & (state.key != NO_SEGMENT))
             g = tuple(dr.select(same, gj, 0.0) + pj for gj, pj in zip(state.g, parts, strict=True))
-            return CellRGBAState(new, base, g)
+            return RunState(new, base, g)
 
         return step
 
@@ -332,7 +321,7 @@ def classification_adjoint(grid, opts, lights, view, tf, color, alpha, grad_rgba
     r"""The TF's gradient, ``(mi.Color3f, mi.Float)`` of K entries, from the padded pre-classified grid's
     (``grad_rgba``, 4 per voxel, :attr:`PreAdjoint.grad`): the classification's adjoint written out, per voxel
     as the module docstring's chain per sample, without the opacity correction (a voxel stores
-    :math:`lpha = \operatorname{clip}(\hat a, 0, 1)`: derivative :math:`[0 < \hat a \le 1]`) and with the
+    :math:`\alpha = \operatorname{clip}(\hat a, 0, 1)`: derivative :math:`[0 < \hat a \le 1]`) and with the
     voxel's shading factor m (:func:`~rcq.optics.shade.blinn_phong_factors`, the view fixed as the
     classification fixes it). The same voxels as :func:`rcq.volume.classify.classify_voxels` (padding
     included: each padded voxel is classified, and read, on its own); the partials of each voxel's two
