@@ -233,7 +233,7 @@ class Replay:
 
     def _flush(self, base, g, active):
         if self._packed is not None:
-            dr.scatter_reduce(dr.ReduceOp.Add, self._packed, _array_x(g), base, active, mode=_packet_mode())
+            dr.scatter_reduce(dr.ReduceOp.Add, self._packed, _array_x(g), base, active, mode=packet_mode())
             return
         for off, gk in zip(self._offsets, g, strict=True):
             dr.scatter_reduce(dr.ReduceOp.Add, self.cells, gk, base + off, active & (gk != 0.0),
@@ -351,7 +351,7 @@ def packed_pays(n: int, samples: float) -> bool:
     return 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
 
 
-def _packet_mode():
+def packet_mode():
     """LLVM: ``Expand`` (Dr.Jit writes packets only to per-thread copies there); elsewhere ``Auto``."""
     return dr.ReduceMode.Expand if _llvm() else dr.ReduceMode.Auto
 

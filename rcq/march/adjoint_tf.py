@@ -73,6 +73,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
+from rcq.march.adjoint import packet_mode
 from rcq.optics.opacity import TAU_MAX, one_minus_exp
 from rcq.optics.shade import blinn_phong_factors
 from rcq.volume.classify import voxel_values
@@ -105,9 +106,7 @@ class _RunSums:
     PARTS = 0
 
     def _mode(self):
-        if self.reduce_mode is not None:
-            return self.reduce_mode
-        return dr.ReduceMode.Expand if dr.backend_v(mi.Float) == dr.JitBackend.LLVM else dr.ReduceMode.Auto
+        return packet_mode() if self.reduce_mode is None else self.reduce_mode
 
     def wrap(self, acc):
         n = dr.width(acc.tau)
@@ -339,7 +338,7 @@ def classification_adjoint(grid, opts, lights, view, tf, color, alpha, grad_rgba
     gc = mi.Color3f(G[0], G[1], G[2]) * dr.select((raw_c > 0.0) & (raw_c <= 1.0), m, 0.0)
     ga = dr.select((_raw_a > 0.0) & (_raw_a <= 1.0), G[3], 0.0)
     out = dr.zeros(mi.Float, 4 * K)
-    mode = dr.ReduceMode.Expand if dr.backend_v(mi.Float) == dr.JitBackend.LLVM else dr.ReduceMode.Auto
+    mode = packet_mode()
     u = 1.0 - t
     for where, wt in ((k, u), (k1, t)):
         dr.scatter_reduce(dr.ReduceOp.Add, out, mi.Vector4f(gc.x * wt, gc.y * wt, gc.z * wt, ga * wt), where,
