@@ -80,12 +80,17 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         ``params.update()``, :meth:`parameters_changed` validates and applies them."""
         # The same objects on every traversal (a SceneParameters taken earlier
         # stays connected), holding the options in force.
+        # An object whose option is still the one it was last given keeps its value: it may hold an
+        # assignment not yet applied by params.update() (a native Mitsuba object keeps it too)
         kept, self._traversed = getattr(self, "_traversed", {}), {}
+        published, self._published = getattr(self, "_published", {}), {}
         for name, value in self.options.traversable().items():
+            self._published[name] = value
             new = _to_mitsuba(value)
             old = kept.get(name)
             if old is not None and type(old) is type(new) and dr.width(old) == dr.width(new):
-                mi.set_property(old, new)
+                if name not in published or not np.array_equal(np.asarray(published[name]), np.asarray(value)):
+                    mi.set_property(old, new)
                 new = old
             self._traversed[name] = new
             flags = mi.ParamFlags.Differentiable if name in DIFFERENTIABLE else mi.ParamFlags.NonDifferentiable

@@ -293,3 +293,23 @@ def test_tf_arrays_out_of_range_through_traverse_are_refused_and_reverted():
     params[COLOR] = mi.Color3f(c.astype(np.float32))
     with pytest.raises(OptionError, match=r"control point 1 .*g must lie in \[0, 1\]"):
         params.update()
+
+
+def test_an_assignment_not_yet_updated_survives_a_second_traverse():
+    """``params[k] = v``, then ``mi.traverse(scene)`` again before ``params.update()``: a native Mitsuba
+    object keeps the assigned value (the environment's radiance here), and so must the integrator's
+    traversed TF arrays; the update then applies it. Before the fix the second traversal wrote the options
+    in force back into the shared objects and the assignment was lost silently. An option changed by
+    set_options in between still shows in the traversed values."""
+    scene = mi.load_dict(_scene(_blob(8), {"tf": "linear", "tf_points": PTS}))
+    first = mi.traverse(scene)
+    new_alpha = np.array([0.0, 0.4, 0.65, 0.75], np.float32)
+    first[ALPHA] = mi.Float(new_alpha)
+    first["env.radiance.value"] = mi.Color3f(0.1, 0.2, 0.3)
+    second = mi.traverse(scene)
+    assert np.allclose(np.array(second["env.radiance.value"]).ravel(), [0.1, 0.2, 0.3])  # Mitsuba's own
+    assert np.array_equal(np.array(second[ALPHA]), new_alpha)
+    first.update()
+    assert np.array_equal(scene.integrator().options.tf.points[:, 4], new_alpha.astype(np.float64))
+    scene.integrator().set_options(termination=0.25)
+    assert np.isclose(float(mi.traverse(scene)["integrator.termination"][0]), 0.25)
