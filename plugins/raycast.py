@@ -14,6 +14,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.errors import OptionError
 from rcq.options import RaycastOptions, plugin_table
 from rcq.renderer import VolumeRenderer
 
@@ -129,9 +130,29 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         film.put_block(block)
         return film.develop()
 
+    def _refuse_underived(self, scene, params) -> None:
+        """OptionError naming the parameters with gradients enabled that the image depends on but
+        that raycast does not differentiate (the environment's radiance, the medium's albedo, the camera,
+        a non-differentiable option...): their gradient would be 0 silently. The shapes without a medium
+        are not drawn (their parameters' gradient is 0 indeed)."""
+        if not hasattr(params, "keys"):
+            return
+        undrawn = tuple(sh.id() + "." for sh in scene.shapes() if sh.interior_medium() is None and sh.id())
+        # the integrator's key prefix is its id ("integrator" from a dict, object_<address> from XML)
+        ours = tuple("." + name for name in sorted(DIFFERENTIABLE)) + (".sigma_t.data", ".sigma_t.value.value")
+        with dr.resume_grad():  # mi.render suspends gradients while integrators run
+            asked = [k for k in params.keys() if not k.endswith(ours)
+                     and not (undrawn and k.startswith(undrawn)) and _grad_enabled(params[k])]
+        if asked:
+            raise OptionError(
+                f"gradients are enabled on {', '.join(map(repr, asked))}, which raycast does not differentiate "
+                "(its gradient would be 0): differentiable are the grid's sigma_t.data and "
+                f"{', '.join('integrator.' + n for n in sorted(DIFFERENTIABLE))}; disable the others' gradients")
+
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         """Forward mode: the image's derivative along the gradients set on the parameters
         (``dr.set_grad``), by forward-mode AD through the march (an evaluated loop)."""
+        self._refuse_underived(scene, params)
         with dr.suspend_grad():
             film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
             with dr.resume_grad():
@@ -147,6 +168,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         """Reverse mode: ``grad_in`` (the image's adjoint) into the parameters' gradients, by the
         adjoint replay of :mod:`rcq.march.adjoint` (memory independent of the steps)."""
+        self._refuse_underived(scene, params)
         with dr.suspend_grad():
             film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
             # The adjoint radiance of each ray: the splatting and weight division differentiated.
@@ -182,6 +204,13 @@ class RaycastIntegrator(mi.SamplingIntegrator):
 
 #: traversed values that gradients reach (mi.ParamFlags.Differentiable)
 DIFFERENTIABLE = frozenset({"tf_points_color", "tf_points_alpha", "ambient", "diffuse", "specular", "shininess"})
+
+
+def _grad_enabled(value) -> bool:
+    try:
+        return bool(dr.grad_enabled(value))
+    except (TypeError, RuntimeError):
+        return False
 
 
 def _to_mitsuba(value):

@@ -264,13 +264,15 @@ def test_iterations_reuse_kernels_without_leaking_gradients(opts, keys):
                          ids=["repeat", "mirror", "nearest"])
 def test_physical_data_gradient_off_the_by_cells_path_falls_back_to_ad(grid):
     """The replay by cells reads clamped trilinear cells; another wrap mode or a nearest lookup must take
-    the AD replay (the same bits as by_cells off) and still be the image's derivative."""
+    the AD replay (by_cells off gives it, up to the run-to-run order of LLVM's threaded scatter-adds:
+    measured 0 or 2e-7; the by-cells sums differ from AD's by 1e-7 to 5e-7 where they apply) and still be
+    the image's derivative."""
     key = "cube.interior_medium.sigma_t.data"
     d = _scene(_blob() * 3.0, {}, grid=grid)
     w = _weights(d)
     g = _grad(d, [key], w)
     ad = _grad(d, [key], w, by_cells=False)
-    assert np.array_equal(g, ad)
+    assert _rel(g, ad) < 1e-5
     entries = np.argsort(-np.abs(g))[:3]
     fd = _fd(d, [key], w, entries, h=1e-2)
     assert np.abs(g[entries] - fd).max() < 1e-3 * np.abs(fd).max()
@@ -313,3 +315,49 @@ def test_an_assignment_not_yet_updated_survives_a_second_traverse():
     assert np.array_equal(scene.integrator().options.tf.points[:, 4], new_alpha.astype(np.float64))
     scene.integrator().set_options(termination=0.25)
     assert np.isclose(float(mi.traverse(scene)["integrator.termination"][0]), 0.25)
+
+
+def _floor_obj():
+    """A square below the volume, as a mesh (its vertex positions are traversed)."""
+    import os
+    import tempfile
+
+    path = os.path.join(tempfile.mkdtemp(), "floor.obj")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write("v -4 -4 -3\nv 4 -4 -3\nv 4 4 -3\nv -4 4 -3\nf 1 2 3\nf 1 3 4\n")
+    return path
+
+
+@pytest.mark.parametrize("key", ["env.radiance.value", "cube.interior_medium.albedo.value.value",
+                                 "integrator.tf_points_value"])
+@pytest.mark.parametrize("mode", ["backward", "forward"])
+def test_a_gradient_raycast_does_not_take_is_refused_not_zero(key, mode):
+    """The environment's radiance is seen through the volume, the albedo scatters (single scattering)
+    and the control points' positions move the TF: the image depends on each, but raycast does not
+    differentiate them. Asked with the TF's opacities, their gradient was 0 silently (the opacities' one
+    right); now an OptionError names the key and what is differentiable. A shape without a medium is not
+    drawn: a gradient on it is allowed (it is 0 indeed)."""
+    from rcq.errors import OptionError
+
+    d = _scene(_blob(8), {"tf": "linear", "tf_points": PTS}, sun=True)
+    d["floor"] = {"type": "obj", "filename": _floor_obj(), "bsdf": {"type": "diffuse"}}
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    dr.enable_grad(params[ALPHA])
+    dr.enable_grad(params["floor.vertex_positions"])
+    dr.enable_grad(params["floor.bsdf.reflectance.value"])
+    params.update()
+    img = mi.render(scene, params=params, seed=0, seed_grad=SG)
+    dr.backward(dr.sum(img))  # the floor allowed
+    assert np.abs(np.array(dr.grad(params[ALPHA]))).max() > 0.1
+    dr.enable_grad(params[key])
+    params.update()
+    if mode == "backward":
+        img = mi.render(scene, params=params, seed=0, seed_grad=SG)
+        with pytest.raises(OptionError, match=rf"gradients are enabled on '{key}'.*integrator.tf_points_alpha"):
+            dr.backward(dr.sum(img))
+    else:
+        dr.set_grad(params[ALPHA], 1.0)
+        img = mi.render(scene, params=params, seed=0, seed_grad=SG)
+        with pytest.raises(OptionError, match=rf"gradients are enabled on '{key}'"):
+            dr.forward_to(img)
