@@ -70,6 +70,16 @@ def _to_spectrum(color):
     return mi.Spectrum(color)
 
 
+class _Given:
+    """A cache that holds one given value whatever the key (:meth:`VolumeRenderer.gradient_plan`)."""
+
+    def __init__(self, value):
+        self.value = value
+
+    def get(self, key: str, build):
+        return self.value
+
+
 class Cache:
     """One entry, kept while its key stays the same."""
 
@@ -432,7 +442,8 @@ class VolumeRenderer:
                     out[key] = value
         return out
 
-    def gradient_plan(self, scene, inputs: dict | None = None, padded_leaf: bool = False) -> MarchPlan:
+    def gradient_plan(self, scene, inputs: dict | None = None, padded_leaf: bool = False,
+                      classified=None) -> MarchPlan:
         """The march's pieces with the parameters in ``inputs`` (default: :meth:`gradient_inputs`)
         attached: the lookup gathers from the scene's own tensor, the medium's
         scale, the TF's colours and opacities and the Phong coefficients are
@@ -446,7 +457,11 @@ class VolumeRenderer:
         ``padded_leaf`` (reverse mode): the lookup's padded array is a leaf of its own (the same values,
         its ``leaf_of`` the scene's tensor): the padded gradient gathers there and
         :meth:`backward` takes it to the tensor by :func:`rcq.volume.lookup.fold_padding` instead of
-        Dr.Jit's adjoint of the padding gather (a scatter-add)."""
+        Dr.Jit's adjoint of the padding gather (a scatter-add).
+
+        ``classified`` (pre-classified order): a classified grid to march instead of classifying afresh
+        with the TF attached (:meth:`_classified_for_gradient`: the forward render's, where the TF's
+        adjoint through the classification is written out and needs only its values)."""
         inputs = self.gradient_inputs(scene) if inputs is None else inputs
         opts = self.options
         _check_differentiable(opts, inputs)
@@ -472,8 +487,41 @@ class VolumeRenderer:
             agrid = dataclasses.replace(grid, lookup=lookup, scale_ad=scale_ad)
             aopts = _AttachedOptions(opts, inputs)
             lights, view = self._lights_and_view(scene)
-            plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=None)
+            caches = None
+            if classified is not None:
+                caches = {name: Cache() for name in CACHES}
+                caches["classified"] = _Given(classified)
+            plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=caches)
         return plan
+
+    def _classified_for_gradient(self, scene, inputs):
+        """The forward render's classified grid (detached, cached: the image's own values) where a
+        gradient needs only its values: the TF's colours or opacities alone asked, pre-classified
+        trilinear, unshaded, clamped trilinear data, the explicit adjoint on (the classification's
+        adjoint is then written out, :func:`rcq.march.adjoint_tf.classification_adjoint`, from the voxels'
+        values; the primal and the replay march the same classified values). None elsewhere (the
+        gradient plan classifies afresh, attached), or with :attr:`reuse_classified` off."""
+        opts = self.options
+        if not (self.reuse_classified and self.tf_explicit and opts.order == "pre" and opts.shading == "none"
+                and opts.interpolation == "trilinear" and not opts.storage_bits and inputs
+                and set(inputs) <= set(TF_ARRAYS) and getattr(opts.tf, "kind", None) == "linear"):
+            return None
+        grid = self.grids(scene)[0]
+        if grid.wrap != "clamp" or grid.filter != "trilinear":
+            return None
+        # the arrays asked hold the options' values (params.update() applied them), else classify afresh
+        pts = opts.tf.points
+        for key, cols in (("tf_points_color", slice(1, 4)), ("tf_points_alpha", 4)):
+            if key in inputs:
+                given = np.array(inputs[key], dtype=np.float32).reshape(pts[:, cols].shape[::-1]).T \
+                    if key == "tf_points_color" else np.array(inputs[key], dtype=np.float32)
+                if not np.array_equal(given, pts[:, cols].astype(np.float32)):
+                    return None
+        return getattr(self.plan(scene).classify, "rgba", None)
+
+    #: the pre-classified TF gradient marches the forward render's classified grid where it may
+    #: (:meth:`_classified_for_gradient`); False: classified afresh with the TF attached
+    reuse_classified = True
 
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None):
         """``(C, T, L_env, steps)`` of camera rays: the march and the environment seen through it.
@@ -537,7 +585,8 @@ class VolumeRenderer:
         primal = None
         inputs = self.gradient_inputs(scene)  # once (it traverses the medium)
         if plan is None:
-            plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold)
+            plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold,
+                                      classified=self._classified_for_gradient(scene, inputs))
             primal = self._forward_primal(scene, inputs)
         keep = {}
         with dr.suspend_grad():
