@@ -97,6 +97,20 @@ class _CellCompositor:
         return self.comp.alive(state.inner)
 
 
+def segment_weights(replay, acc, new, tau, color):
+    r"""``(w_tau, w_c)``: the weights of a segment's optical depth and colour in the adjoint (the module
+    docstring), :math:`w_\tau = -\delta T\,T_N + \delta C\cdot(T_{i+1} c_i - R_i)` and :math:`w_c =
+    \delta C\,T_i a_i`, from the state before (``acc``) and after (``new``) the segment, detached ``tau``
+    and ``color``, and the primal's results on ``replay`` (:class:`Replay`); :math:`R_i` is taken
+    between the compensated sums. Written once for the replay through AD and the explicit adjoints
+    (:mod:`rcq.march.adjoint_tf`)."""
+    dC = replay.dC
+    rest = mi.Color3f(0.0) if replay.drop_rest else (replay.C - new.C) - (replay.C_err - new.C_err)
+    w_tau = -replay.dT * replay.T + dr.sum(dC * (new.transmittance() * color - rest))
+    w_c = dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau, TAU_MAX)))
+    return w_tau, w_c
+
+
 class Replay:
     """The primal's results and the adjoint radiance of a wavefront of rays (host-side, not loop state).
 
@@ -284,12 +298,10 @@ class Replay:
             color_d = None if color is None else dr.detach(color)
             new = comp.step(acc, tau_d, color_d)
             with dr.resume_grad():
-                w_tau = -dT * T_N
-                w_c = None
                 if color is not None and dC is not None:
-                    rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
-                    w_tau = w_tau + dr.sum(dC * (new.transmittance() * color_d - rest))
-                    w_c = dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau_d, TAU_MAX)))
+                    w_tau, w_c = segment_weights(self, acc, new, tau_d, color_d)
+                else:
+                    w_tau, w_c = -dT * T_N, None
                 surrogate = w_tau * dr.minimum(tau, TAU_MAX)
                 if w_c is not None:
                     surrogate = surrogate + dr.sum(w_c * color)

@@ -73,8 +73,8 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
-from rcq.march.adjoint import packet_mode
-from rcq.optics.opacity import TAU_MAX, one_minus_exp
+from rcq.march.adjoint import packet_mode, segment_weights
+from rcq.optics.opacity import TAU_MAX
 from rcq.optics.shade import blinn_phong_factors
 from rcq.volume.classify import voxel_values
 from rcq.volume.gradient import gradient
@@ -118,6 +118,18 @@ class _RunSums:
 
     def compositor(self, comp):
         return _TFCompositor(comp)
+
+    def _add(self, state, new, key, parts):
+        """The next loop state: the sample's ``parts`` added to the run's sums while ``key`` stays the same,
+        the sums flushed and restarted where it changes (``drop``, ``absolute``: the tests' hooks)."""
+        if self.drop is not None:
+            parts[self.drop] = mi.Float(0.0)
+        if self.absolute:
+            parts = [dr.abs(pj) for pj in parts]
+        same = key == state.key
+        self._flush(state.key, state.g, ~same & (state.key != NO_SEGMENT))
+        g = tuple(dr.select(same, gj, 0.0) + pj for gj, pj in zip(state.g, parts, strict=True))
+        return RunState(new, key, g)
 
 
 class _TFCompositor:
@@ -207,17 +219,13 @@ class TFAdjoint(_RunSums):
         (``info``: ``(k, k1, t, dc, da, r)`` from :func:`explicit_classifier` and the march's step ratio r).
         The weights are those of :meth:`rcq.march.adjoint.Replay.stepper`, formed the same way."""
         inner = comp  # the compositor itself (FloatFrontToBack)
-        dC, dT, C_N, C_N_err, T_N = replay.dC, replay.dT, replay.C, replay.C_err, replay.T
-        drop_rest, drop, absolute, flush = replay.drop_rest, self.drop, self.absolute, self._flush
 
         def step(state, tau, color_ad, info):
             k, _, t, dc, da, r = info
             acc = state.inner
             color = dr.detach(color_ad)
             new = inner.step(acc, tau, color)
-            rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
-            w_tau = -dT * T_N + dr.sum(dC * (new.transmittance() * color - rest))
-            w_c = dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau, TAU_MAX)))
+            w_tau, w_c = segment_weights(replay, acc, new, tau, color)
             with dr.resume_grad():  # the Phong coefficients asked too: their share through AD
                 if dr.grad_enabled(color_ad):
                     dr.backward_from(dr.sum(w_c * color_ad))
@@ -225,14 +233,7 @@ class TFAdjoint(_RunSums):
             ga = dr.select(tau <= TAU_MAX, w_tau, 0.0) * (da * r)
             u = 1.0 - t
             parts = [gc.x * u, gc.y * u, gc.z * u, ga * u, gc.x * t, gc.y * t, gc.z * t, ga * t]
-            if drop is not None:
-                parts[drop] = mi.Float(0.0)
-            if absolute:
-                parts = [dr.abs(pj) for pj in parts]
-            same = k == state.key
-            flush(state.key, state.g, ~same & (state.key != NO_SEGMENT))
-            g = tuple(dr.select(same, gj, 0.0) + pj for gj, pj in zip(state.g, parts, strict=True))
-            return RunState(new, k, g)
+            return self._add(state, new, k, parts)
 
         return step
 
@@ -291,27 +292,16 @@ class PreAdjoint(_RunSums):
         """``step(state, tau, color, info) -> state`` (``info``: ``(base, w, da, r)``); the weights as
         :meth:`TFAdjoint.stepper` forms them."""
         inner = comp
-        dC, dT, C_N, C_N_err, T_N = replay.dC, replay.dT, replay.C, replay.C_err, replay.T
-        drop_rest, drop, absolute, flush = replay.drop_rest, self.drop, self.absolute, self._flush
 
         def step(state, tau, color, info):
             base, w, da, r = info
             acc = state.inner
             new = inner.step(acc, tau, color)
-            rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
-            w_tau = -dT * T_N + dr.sum(dC * (new.transmittance() * color - rest))
-            w_c = dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau, TAU_MAX)))
+            w_tau, w_c = segment_weights(replay, acc, new, tau, color)
             ga = dr.select(tau <= TAU_MAX, w_tau, 0.0) * (da * r)
             ch = (w_c.x, w_c.y, w_c.z, ga)
             parts = [wk * c for wk in corner_weights(w) for c in ch]
-            if drop is not None:
-                parts[drop] = mi.Float(0.0)
-            if absolute:
-                parts = [dr.abs(pj) for pj in parts]
-            same = base == state.key
-            flush(state.key, state.g, ~same & (state.key != NO_SEGMENT))
-            g = tuple(dr.select(same, gj, 0.0) + pj for gj, pj in zip(state.g, parts, strict=True))
-            return RunState(new, base, g)
+            return self._add(state, new, base, parts)
 
         return step
 
