@@ -109,3 +109,38 @@ def save_json(path, result) -> None:
     if path:
         with open(path, "w", encoding="utf-8") as fh:
             json.dump(result, fh, indent=2)
+
+
+def gradient_timers(scene, keys, seed: int = 1):
+    """``(forward, gradient)`` of ``scene`` with gradients enabled on ``keys`` (its ``mi.traverse`` names):
+    ``forward()`` renders under ``dr.suspend_grad`` and waits; ``gradient(arrays=False)`` renders with the
+    parameters (``mi.render(scene, params)``), back-propagates the image's mean squared error to a black
+    target, waits, returns the gradients (as NumPy arrays with ``arrays``, else None: a large grid's copy
+    to the host would be timed too) and zeroes them. The benchmarks' one definition of "a gradient"."""
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    params = mi.traverse(scene)
+    with dr.suspend_grad():
+        target = mi.TensorXf(np.zeros(np.array(mi.render(scene)).shape, np.float32))
+    for k in keys:
+        dr.enable_grad(params[k])
+    params.update()
+
+    def forward():
+        with dr.suspend_grad():
+            dr.eval(mi.render(scene, seed=seed))
+        dr.sync_thread()
+
+    def gradient(arrays: bool = False):
+        img = mi.render(scene, params, seed=seed)
+        dr.backward(dr.mean(dr.square(img - target), axis=None))
+        dr.eval([dr.grad(params[k]) for k in keys])
+        dr.sync_thread()
+        out = [np.array(dr.grad(params[k])) for k in keys] if arrays else None
+        for k in keys:
+            dr.set_grad(params[k], 0)
+        return out
+
+    return forward, gradient

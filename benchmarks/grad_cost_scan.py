@@ -22,8 +22,7 @@ import json
 import statistics
 import time
 
-import numpy as np
-from common import git_rev, machine
+from common import git_rev, gradient_timers, machine
 
 
 def cases(res: int):
@@ -66,35 +65,9 @@ def measure(make, keys_of, repeats: int) -> dict:
 
 
 def _timers(scene, keys_of, skipping: bool):
-    import drjit as dr
-    import mitsuba as mi
-
     if not skipping:
         scene.integrator().renderer.set_options(empty_space_skipping=False)
-    keys = keys_of(scene)
-    params = mi.traverse(scene)
-    target = mi.TensorXf(np.zeros(np.array(mi.render(scene)).shape, np.float32))
-
-    for k in keys:
-        dr.enable_grad(params[k])
-    params.update()
-
-    def forward():
-        with dr.suspend_grad():
-            img = mi.render(scene, seed=1)
-            dr.eval(img)
-        dr.sync_thread()
-
-    def gradient():
-        img = mi.render(scene, params, seed=1)
-        loss = dr.mean(dr.square(img - target), axis=None)
-        dr.backward(loss)
-        dr.eval([dr.grad(params[k]) for k in keys])
-        dr.sync_thread()
-        for k in keys:
-            dr.set_grad(params[k], 0)
-
-    return forward, gradient
+    return gradient_timers(scene, keys_of(scene))
 
 
 def main(argv=None) -> int:

@@ -19,7 +19,7 @@ import statistics
 import time
 
 import numpy as np
-from common import git_rev, machine
+from common import git_rev, gradient_timers, machine
 from grad_cost_scan import cases as scan_cases
 
 
@@ -53,36 +53,14 @@ def cases(res: int):
 
 
 def measure(make, keys_of, repeats: int) -> dict:
-    import drjit as dr
-    import mitsuba as mi
-
     scene = make()
     R = scene.integrator().renderer
-    keys = keys_of(scene)
-    params = mi.traverse(scene)
-    target = mi.TensorXf(np.zeros(np.array(mi.render(scene)).shape, np.float32))
-    for k in keys:
-        dr.enable_grad(params[k])
-    params.update()
-
-    def forward():
-        with dr.suspend_grad():
-            img = mi.render(scene, seed=1)
-            dr.eval(img)
-        dr.sync_thread()
+    forward, grad = gradient_timers(scene, keys_of(scene))
 
     def gradient(explicit):
         def run():
             R.tf_explicit = explicit
-            img = mi.render(scene, params, seed=1)
-            loss = dr.mean(dr.square(img - target), axis=None)
-            dr.backward(loss)
-            dr.eval([dr.grad(params[k]) for k in keys])
-            dr.sync_thread()
-            out = [np.array(dr.grad(params[k])) for k in keys]
-            for k in keys:
-                dr.set_grad(params[k], 0)
-            return out
+            return grad(arrays=True)
         return run
 
     explicit, ad = gradient(True), gradient(False)

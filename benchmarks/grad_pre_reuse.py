@@ -15,7 +15,7 @@ import statistics
 import time
 
 import numpy as np
-from common import git_rev, machine, save_json
+from common import git_rev, gradient_timers, machine, save_json
 
 
 def main(argv=None) -> int:
@@ -25,9 +25,6 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
-    import drjit as dr
-    import mitsuba as mi
-
     import rcq
 
     rcq.set_variant("llvm_ad_rgb")
@@ -35,34 +32,16 @@ def main(argv=None) -> int:
     from rcq.analysis import fit
     from rcq.io.scene import load_scene
 
-    scenes = {}
+    timers = {}
     for reuse in (True, False):
         scene = load_scene(rcq.scenes.path("mni.xml"), res=str(args.res), shading="none")
         scene.integrator().renderer.set_options(order="pre")
         scene.integrator().renderer.reuse_classified = reuse
-        params = mi.traverse(scene)
-        keys = fit.tf_keys(scene)
-        for k in keys:
-            dr.enable_grad(params[k])
-        params.update()
-        scenes[reuse] = (scene, params, keys)
-    with dr.suspend_grad():
-        target = mi.TensorXf(np.zeros(np.array(mi.render(scenes[True][0])).shape, np.float32))
+        timers[reuse] = gradient_timers(scene, fit.tf_keys(scene))
+    forward = timers[True][0]
 
     def gradient(reuse):
-        scene, params, keys = scenes[reuse]
-        img = mi.render(scene, params, seed=1)
-        dr.backward(dr.mean(dr.square(img - target), axis=None))
-        g = np.concatenate([np.array(dr.grad(params[k])).ravel() for k in keys])
-        dr.sync_thread()
-        for k in keys:
-            dr.set_grad(params[k], 0)
-        return g
-
-    def forward():
-        with dr.suspend_grad():
-            dr.eval(mi.render(scenes[True][0], seed=1))
-        dr.sync_thread()
+        return np.concatenate([g.ravel() for g in timers[reuse][1](arrays=True)])
 
     forward()
     g_new, g_old = gradient(True), gradient(False)
