@@ -492,6 +492,25 @@ def test_physical_replay_by_cells_equals_the_replay_through_ad(rng, integrator):
     assert np.abs(out[True] - out[False]).max() < 1e-6 * np.abs(out[False]).max()
 
 
+def _data_gradient_by_mode(integrator, data, o, d, dL, modes, configure):
+    """The data gradient of the same scene for each of ``modes``: "ad" through Dr.Jit's AD, the others by
+    cells (``configure(renderer, mode)`` sets the rest), "carry" with the shared corners carried."""
+    import rcq.march.adjoint as A
+
+    out = {}
+    for mode in modes:
+        scene, _ = _scene(np.random.default_rng(3), integrator, data=None if data is None else data.copy())
+        R = scene.integrator().renderer
+        R.by_cells = mode != "ad"
+        configure(R, mode)
+        A.Replay.share_corners = mode == "carry"
+        try:
+            out[mode] = _reverse(scene, KEYS["data"], o, d, dL)
+        finally:
+            A.Replay.share_corners = False
+    return out
+
+
 @pytest.mark.parametrize("integrator", [{}, {"samples_per_voxel": 5.0, "termination": 0.5},
                                         {"samples_per_voxel": 0.7, "empty_space_skipping": False}])
 @pytest.mark.parametrize("data_kind", ["random", "exact"])
@@ -509,19 +528,8 @@ def test_the_packed_flush_equals_the_scalar_flush_and_ad(rng, integrator, data_k
     data = None
     if data_kind == "exact":
         data = np.random.default_rng(5).choice(np.array([-0.5, 0.0, 0.0, 0.5, 1.0], np.float32), (4, 5, 6))
-    out = {}
-    import rcq.march.adjoint as A
-
-    for mode in ("packed", "scalar", "carry", "ad"):
-        scene, _ = _scene(np.random.default_rng(3), integrator, data=None if data is None else data.copy())
-        R = scene.integrator().renderer
-        R.by_cells = mode != "ad"
-        R.packed_cells = mode == "packed"
-        A.Replay.share_corners = mode == "carry"
-        try:
-            out[mode] = _reverse(scene, KEYS["data"], o, d, dL)
-        finally:
-            A.Replay.share_corners = False
+    out = _data_gradient_by_mode(integrator, data, o, d, dL, ("packed", "scalar", "carry", "ad"),
+                                 lambda R, mode: setattr(R, "packed_cells", mode == "packed"))
     ref = np.abs(out["ad"]).max()
     assert ref > 1e-3
     assert np.abs(out["packed"] - out["ad"]).max() < 1e-6 * ref
@@ -620,18 +628,8 @@ def test_tf_replay_by_cells_equals_the_replay_through_ad(rng, integrator, data_k
     data = None
     if data_kind == "exact":
         data = np.random.default_rng(5).choice(np.array([0.0, 0.35, 0.7, 1.0, 1.25], np.float32), (4, 5, 6))
-    out = {}
-    for mode in ("carry", "nocarry", "ad"):
-        scene, _ = _scene(np.random.default_rng(3), integrator, data=None if data is None else data.copy())
-        R = scene.integrator().renderer
-        R.by_cells = R.tf_by_cells = mode != "ad"
-        import rcq.march.adjoint as A
-
-        A.Replay.share_corners = mode == "carry"
-        try:
-            out[mode] = _reverse(scene, KEYS["data"], o, d, dL)
-        finally:
-            A.Replay.share_corners = False
+    out = _data_gradient_by_mode(integrator, data, o, d, dL, ("carry", "nocarry", "ad"),
+                                 lambda R, mode: setattr(R, "tf_by_cells", mode != "ad"))
     ref = np.abs(out["ad"]).max()
     assert ref > 1e-3
     for mode in ("carry", "nocarry"):

@@ -175,15 +175,8 @@ def test_a_wrong_gap_changes_the_image(rng, monkeypatch):
 
 # The existing skipping tests, again with every gap on.
 
-@pytest.mark.parametrize("d", [
-    {"order": "post"},
-    {"order": "post", "shading": "phong"},
-    {"order": "pre"},
-    {"order": "pre", "options": {"interpolation": "goss", "compositing": "back_to_front"}},
-    {"order": "post", "options": {"accumulation_bits": 12}},
-    {"order": "post", "options": {"jitter": True}},
-    {"order": "preintegrated"},  # leading and trailing space only, as before
-])
+# pre-integrated keeps only leading and trailing space, as before
+@pytest.mark.parametrize("d", test_skip.ISO_CASES)
 def test_iso_skipping_with_every_gap(monkeypatch, d):
     monkeypatch.setattr(Skipper, "every_gap", True)
     test_skip.test_skipping_changes_no_bit(d)

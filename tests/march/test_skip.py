@@ -20,7 +20,8 @@ def _render(scene, skip):
     return img, float(dr.sum(r.last_steps)[0])
 
 
-@pytest.mark.parametrize("d", [
+#: the configurations the iso scene's skipping is checked in (tests/march/test_every_gap.py takes them too)
+ISO_CASES = [
     {"order": "post"},
     {"order": "post", "shading": "phong"},
     {"order": "pre"},
@@ -29,7 +30,10 @@ def _render(scene, skip):
     {"order": "post", "options": {"jitter": True}},
     {"order": "preintegrated"},
     {"order": "preintegrated", "options": {"compositing": "back_to_front", "jitter": True}},
-])
+]
+
+
+@pytest.mark.parametrize("d", ISO_CASES)
 def test_skipping_changes_no_bit(d):
     scene = load_scene(scene_path("iso.xml"), res="48", **{k: v for k, v in d.items() if k != "options"})
     if "options" in d:
