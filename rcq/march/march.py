@@ -182,6 +182,20 @@ def _step(plan: MarchPlan, a, b, t0, t1, active):
     return dt, dr.rcp(dt), walked
 
 
+def _next_visit(i, lazy, active, gap_from, gap_to, advance, jump):
+    """``(i, lazy)``: the visit counter after visit i, past the gaps the march jumps (the K longest,
+    ``gap_from``/``gap_to``; the lazy walk's next gap, ``advance``; the per-sample jump, ``jump``; each
+    None where off). The loop's own step, and the read-ahead's view of it."""
+    i = i + 1.0
+    if gap_from is not None:
+        i = jump_gaps(i, gap_from, gap_to)
+    if advance is not None:
+        i, lazy = advance(i, lazy, active)
+    if jump is not None:
+        i = jump(i)
+    return i, lazy
+
+
 #: read each segment's value one iteration ahead where the classification allows (tests switch it off)
 READ_AHEAD = True
 
@@ -277,13 +291,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
         i_next = i
         if ahead:
             # the next visit's counter, as the loop's end would step it (and then takes it from here)
-            i_next = i + 1.0
-            if gap_from is not None:
-                i_next = jump_gaps(i_next, gap_from, gap_to)
-            if advance is not None:
-                i_next, lazy = advance(i_next, lazy, active)
-            if jump is not None:
-                i_next = jump(i_next)
+            i_next, lazy = _next_visit(i, lazy, active, gap_from, gap_to, advance, jump)
             s_next, e_next = segments.bounds(n - 1.0 - i_next if reverse else i_next, t0, t1, dt, n, offset)
             v_ahead = lookup.eval(a + b * (0.5 * (s_next + e_next)))[0]
         with dr.resume_grad(when=replay_step is not None):
@@ -301,13 +309,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
         if ahead:
             i = i_next
         else:
-            i += 1.0
-            if gap_from is not None:
-                i = jump_gaps(i, gap_from, gap_to)
-            if advance is not None:
-                i, lazy = advance(i, lazy, active)
-            if jump is not None:
-                i = jump(i)
+            i, lazy = _next_visit(i, lazy, active, gap_from, gap_to, advance, jump)
         active &= i < i_end
         if stop:
             active &= comp.alive(acc)
