@@ -20,17 +20,11 @@ from rcq.analysis.compare import sample_bound
 from rcq.analysis.stats import agreement
 from rcq.errors import OptionError
 from rcq.march import scatter
+from tests.march.test_volumes import _data
 
 RES = 16
 BATCHES, SPP = 8, 128
 T = mi.ScalarTransform4f
-
-
-def _data(n, seed):
-    rng = np.random.default_rng(seed)
-    z, y, x = np.meshgrid(*(np.linspace(0, 1, n),) * 3, indexing="ij")
-    v = 0.6 + 0.4 * np.sin(5 * x + 3 * y + seed) * np.cos(4 * z) + 0.1 * rng.uniform(size=(n, n, n))
-    return np.clip(v, 0.05, None).astype(np.float32)
 
 
 def _volume(centre, half, shape="cube", n=10, seed=1, scale=1.5, albedo=0.8, g=0.0):
