@@ -459,7 +459,9 @@ def test_single_scattering_against_central_differences_of_the_kernel(rng, monkey
     fd = (loss(data + h * v) - loss(data - h * v)) / (2 * h)
     rev = float(np.sum(g * v))
     print(f"scattering: <g, v> {rev:.7g}, central difference {fd:.7g}")
-    assert abs(rev - fd) < 1e-3 * abs(fd)
+    # The truncation and rounding above do not shrink with <g, v>; a random v can make <g, v> small,
+    # so the bound keeps a floor at a tenth of its typical size (|g|, v being standard normal).
+    assert abs(rev - fd) < 1e-3 * max(abs(fd), 0.1 * np.linalg.norm(g))
 
     import rcq.renderer
 
@@ -472,8 +474,11 @@ def test_single_scattering_against_central_differences_of_the_kernel(rng, monkey
     make_plan = rcq.renderer.make_plan
     monkeypatch.setattr(rcq.renderer, "make_plan", without_shadow_adjoint)
     scene, _ = make()
-    wrong = float(np.sum(_reverse(scene, key, o, d, dL).reshape(data.shape) * v))
-    assert abs(wrong - fd) > 1e-2 * abs(fd), (wrong, fd)
+    wrong = _reverse(scene, key, o, d, dL).reshape(data.shape)
+    # The whole gradient, not its projection on v, which a random v can make nearly equal.
+    missing = np.linalg.norm(wrong - g) / np.linalg.norm(g)
+    print(f"scattering: the shadow marches' share of the gradient {missing:.3g}")
+    assert missing > 1e-2, missing
 
 
 @pytest.mark.parametrize("integrator", [{}, {"samples_per_voxel": 5.0, "termination": 0.5}])

@@ -307,7 +307,11 @@ def test_environment_scattering_gradient_reverse_agrees_with_forward(rng, shape)
         params.update()
         img = mi.render(s, params=params, spp=2, seed=4)
         dr.backward(dr.sum(img * mi.TensorXf(w)))
-        wrong = float(np.sum(np.array(dr.grad(params[key]), dtype=np.float64) * v))
+        wrong = np.array(dr.grad(params[key]), dtype=np.float64)
     finally:
         rcq.renderer.with_environment = original
-    assert abs(wrong - fwd) > 1e-2 * abs(fwd), (wrong, fwd)
+    # The whole gradient, not its projection on v: a random v can be nearly orthogonal to the
+    # environment's share (CI drew one where the projections differed by 0.2 %).
+    missing = np.linalg.norm(wrong - g) / np.linalg.norm(g)
+    print(f"{shape}: the environment's share of the gradient {missing:.3g}")
+    assert missing > 1e-2, missing
