@@ -225,9 +225,10 @@ def _absorb_gradient(variant: str, mode: str):
     return np.array(dr.grad(params[key]))
 
 
-def _tf_gradient(variant: str, data, res: int, explicit: bool, **integ):
+def _tf_gradient(variant: str, data, res: int, explicit: bool, one_pass: bool = True, **integ):
     """The gradient of sum(w * image) in the TF's colours and opacities (NumPy, concatenated), by the explicit
-    TF adjoint (rcq.march.adjoint_tf) or through AD (``VolumeRenderer.tf_explicit``)."""
+    TF adjoint (rcq.march.adjoint_tf) or through AD (``VolumeRenderer.tf_explicit``); post-classified, in one
+    pass or after a primal march (``VolumeRenderer.tf_one_pass``)."""
     import drjit as dr
     import mitsuba as mi
     import numpy as np
@@ -240,6 +241,7 @@ def _tf_gradient(variant: str, data, res: int, explicit: bool, **integ):
     d["sensor"]["sampler"] = {"type": "stratified", "sample_count": 1, "jitter": False}
     scene = mi.load_dict(d)
     scene.integrator().renderer.tf_explicit = explicit
+    scene.integrator().renderer.tf_one_pass = one_pass
     params = mi.traverse(scene)
     keys = [k for k in params.keys() if k.endswith(("tf_points_color", "tf_points_alpha"))]
     w = mi.TensorXf(np.random.default_rng(0).uniform(0, 1, (res, res, 3)).astype(np.float32))
@@ -415,6 +417,14 @@ def main(argv=None) -> int:
                               "passed": passed})
         print(f"{args.variant} explicit TF gradient, {integ}: against AD {err:.2e}, against llvm_ad_rgb "
               f"{err_cpu:.2e} {'ok' if passed else 'FAILED'}", flush=True)
+        if integ["order"] == "post":  # the one pass (float64 rows, NoConflicts scatters) against two passes
+            two = _tf_gradient(args.variant, small, 32, True, one_pass=False, **integ)
+            err = float(abs(ex - two).max() / abs(two).max())
+            passed = err < 1e-4
+            ok &= passed
+            out["checks"].append({"tf_one_pass": integ, "max_rel_vs_two_pass": err, "passed": passed})
+            print(f"{args.variant} explicit TF gradient in one pass, {integ}: against two passes {err:.2e} "
+                  f"{'ok' if passed else 'FAILED'}", flush=True)
     # Gradients keep empty-space skipping where it is exact (rcq.march.skip.empty_blocks, "Gradients"): on the
     # device too the gradient with skipping is the one without (the same terms; atomics add them in any order)
     for integ in ({"order": "post"}, {"order": "pre"}):

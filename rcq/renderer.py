@@ -523,6 +523,17 @@ class VolumeRenderer:
     #: (:meth:`_classified_for_gradient`); False: classified afresh with the TF attached
     reuse_classified = True
 
+    @staticmethod
+    def _environment_radiance(scene, ray, active):
+        """The environment's radiance along each ray (None without an environment)."""
+        env = scene.environment()
+        if env is None:
+            return None
+        si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.d))
+        si.wi = -ray.d
+        si.t = dr.inf
+        return env.eval(si, active)
+
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None):
         """``(C, T, L_env, steps)`` of camera rays: the march and the environment seen through it.
 
@@ -541,13 +552,7 @@ class VolumeRenderer:
                 seed = ray_seed(sampler, active)
             plans = [self._with_environment(p, scene, ray, sampler, active, seed) for p in plans]
         plan = plans[0]
-        env = scene.environment()
-        L_env = None
-        if env is not None:
-            si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.d))
-            si.wi = -ray.d
-            si.t = dr.inf
-            L_env = env.eval(si, active)
+        L_env = self._environment_radiance(scene, ray, active)
         back_to_front = self.options.compositing == "back_to_front"
         bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
         jitter = None
@@ -589,10 +594,20 @@ class VolumeRenderer:
                                       classified=self._classified_for_gradient(scene, inputs))
             primal = self._forward_primal(scene, inputs)
         keep = {}
+        tf_inputs = self._tf_explicit_inputs(inputs, plan)
+        rays = max(dr.width(ray.o), dr.width(ray.d))
+        # the linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass")
+        one_pass = (tf_inputs is not None and plan.opts.order == "post" and self.tf_one_pass
+                    and not self.tf_explicit_absolute
+                    and TFAdjoint.rows_bytes(plan.opts.tf.points.shape[0], rays) <= self.tf_one_pass_bytes)
         with dr.suspend_grad():
-            C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone(),
-                                        plan=plan if primal is None else primal, keep=keep)
-            acc = keep["acc"]
+            if one_pass:  # the colour is there (TF mode); the final state comes at the march's end
+                C, T, L_env, acc = True, None, self._environment_radiance(scene, ray, mi.Bool(True)), None
+            else:
+                C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
+                                            None if sampler is None else sampler.clone(),
+                                            plan=plan if primal is None else primal, keep=keep)
+                acc = keep["acc"]
             # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T)
             n = max(dr.width(ray.o), dr.width(ray.d), dr.width(dL))  # an orthographic camera's d is one value
             with dr.resume_grad():
@@ -614,7 +629,6 @@ class VolumeRenderer:
             # derivative; a gradient stencil, Phong's, stays with AD)
             tf_cells = (self.tf_by_cells and C is not None and self.options.order == "post"
                         and not self.options.needs_gradient and getattr(plan.classify, "with_slopes", None) is not None)
-            tf_inputs = self._tf_explicit_inputs(inputs, plan)
             rgba = None
             if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
                 rgba = plan.classify.rgba
@@ -625,7 +639,8 @@ class VolumeRenderer:
             elif tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
                 tf = plan.opts.tf
                 replay.tf = TFAdjoint(tf.points.shape[0], drop=self.tf_explicit_drop,
-                                      absolute=self.tf_explicit_absolute)
+                                      absolute=self.tf_explicit_absolute, one_pass=one_pass,
+                                      drop_q=self.tf_one_pass_drop_q)
                 lights, _ = self._lights_and_view(scene)
                 plan = dataclasses.replace(plan, classify=explicit_classifier(plan.grid, plan.opts, lights, tf._tf,
                                                                               tf._color, tf._alpha))
@@ -637,7 +652,6 @@ class VolumeRenderer:
                 # padded array, detached (the same float32 values, already on the device)
                 rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
                 # about f samples per voxel along the box's longest side per ray (packed_pays' estimate)
-                rays = max(dr.width(ray.o), dr.width(ray.d))
                 samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
                 replay.by_cells(rows, packed=self.packed_cells, samples=samples)
                 plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
@@ -684,6 +698,13 @@ class VolumeRenderer:
     #: the post-classified linear TF's colours and opacities by their explicit adjoint
     #: (:mod:`rcq.march.adjoint_tf`); False: through Dr.Jit's AD inside the replay
     tf_explicit = True
+    #: post-classified, the explicit TF adjoint in one pass, without the primal march before it
+    #: (:mod:`rcq.march.adjoint_tf`, "One pass"); False: a primal march, then the replay
+    tf_one_pass = True
+    #: the one pass's per-ray rows (16 bytes per ray and TF point) up to this size; above it, two passes
+    tf_one_pass_bytes = 1 << 30
+    #: tests only: the one pass leaves out the final state's share (a deliberately wrong adjoint)
+    tf_one_pass_drop_q = False
     #: tests only: a partial the explicit TF adjoint leaves out (:class:`rcq.march.adjoint_tf.TFAdjoint`)
     tf_explicit_drop = None
     #: tests only: the explicit TF adjoint sums the terms' magnitudes (a tolerance's scale)

@@ -66,7 +66,7 @@ def _blocky_data(rng):
 
 
 def _render_grad(integrator, data, explicit, keys=KEYS, light=False, jitter_seed=None, absolute=False,
-                 drop=None, n_rays=(12, 10)):
+                 drop=None, n_rays=(12, 10), one_pass=True, drop_q=False, count=None):
     d = grid_scene(data, integrator={"type": "raycast", **integrator}, res=n_rays, env=ENV, scale=2.0,
                    to_world=mi.ScalarTransform4f().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2]))
     if light:
@@ -76,6 +76,7 @@ def _render_grad(integrator, data, explicit, keys=KEYS, light=False, jitter_seed
     R.tf_explicit = explicit
     R.tf_explicit_drop = drop
     R.tf_explicit_absolute = absolute
+    R.tf_one_pass, R.tf_one_pass_drop_q = one_pass, drop_q
     params = mi.traverse(scene)
     for k in keys:
         dr.enable_grad(params[k])
@@ -95,6 +96,14 @@ def _render_grad(integrator, data, explicit, keys=KEYS, light=False, jitter_seed
     with dr.suspend_grad():  # the wavefront's samples (the same sampler state as the backward pass's)
         steps = R.trace(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone())[3]
         n_samples = float(dr.sum(steps)[0])
+    if count is not None:  # the marches the backward pass runs (R.trace calls)
+        trace = R.trace
+
+        def counted(*a, **k):
+            count.append(1)
+            return trace(*a, **k)
+
+        R.trace = counted
     R.backward(scene, ray, sampler, mi.Color3f(*dL.T.astype(np.float32)))
     if integrator.get("empty_space_skipping", True) and data.shape == (24, 24, 24):  # the skipping case skips
         assert R.gradient_plan(scene).skipper.fraction > 0.5
@@ -123,6 +132,12 @@ CASES = {
                                       "jitter": True, "samples_per_voxel": 3.0}, False, 5),
     "pre K=64": ({"tf": "linear", "tf_points": "K64", "order": "pre"}, False, None),
     "pre skipping (empty blocks)": ({"tf": "linear", "tf_points": PTS_HARD, "order": "pre"}, False, None),
+    # rays that turn opaque and go on (T below float32's smallest normal: the one pass's P_i - Q is then the
+    # float64 difference of nearly equal sums), and fog (opacities of 1e-4: T within 1e-2 of 1)
+    "near-opaque, no termination": ({"tf": "linear", "tf_points": "0 0.2 0.3 0.4 0.999999; 0.5 0.9 0.1 0.5 0.9999; "
+                                     "1 0.9 0.8 0.7 0.999999", "termination": 0.0}, False, None),
+    "fog-thin": ({"tf": "linear", "tf_points": "0 0.2 0.3 0.4 1e-4; 0.5 0.9 0.1 0.5 3e-4; 1 0.9 0.8 0.7 1e-4"},
+                 False, None),
     "K=2": ({"tf": "linear", "tf_points": "K2"}, False, None),
     "K=64": ({"tf": "linear", "tf_points": "K64"}, False, None),
     "K=64 phong": ({"tf": "linear", "tf_points": "K64", "shading": "phong"}, True, None),
@@ -137,15 +152,23 @@ def _case(name):
     return integrator, light, seed
 
 
-@pytest.mark.parametrize("name", [*CASES, "post hard points, no read-ahead"])
+POST = [c for c in CASES if not c.startswith("pre")]
+
+
+@pytest.mark.parametrize("name", [*CASES, "post hard points, no read-ahead",
+                                  *(f"{c}, two passes" for c in POST)])
 def test_explicit_tf_adjoint_equals_the_replay_through_ad(name, monkeypatch):
+    """Post-classified, in one pass (the default, rcq.march.adjoint_tf "One pass") and in two (a primal
+    march, then the replay: ``, two passes``), each held to the bound above."""
     if name.endswith(", no read-ahead"):  # the explicit replay reads ahead where the primal does; here neither
         monkeypatch.setattr("rcq.march.march.READ_AHEAD", False)
         name = name.removesuffix(", no read-ahead")
+    one_pass = not name.endswith(", two passes")
+    name = name.removesuffix(", two passes")
     integrator, light, seed = _case(name)
     data = (_blocky_data if "empty blocks" in name else _data)(np.random.default_rng(2))
     ad, n = _render_grad(integrator, data, False, light=light, jitter_seed=seed)
-    ex, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
+    ex, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed, one_pass=one_pass)
     mag, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed, absolute=True)
     assert n > 100
     for key, g_ad, g_ex, S in zip(KEYS, ad, ex, mag, strict=True):

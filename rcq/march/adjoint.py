@@ -107,8 +107,12 @@ def segment_weights(replay, acc, new, tau, color):
     dC = replay.dC
     rest = mi.Color3f(0.0) if replay.drop_rest else (replay.C - new.C) - (replay.C_err - new.C_err)
     w_tau = -replay.dT * replay.T + dr.sum(dC * (new.transmittance() * color - rest))
-    w_c = dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau, TAU_MAX)))
-    return w_tau, w_c
+    return w_tau, colour_weight(replay, acc, tau)
+
+
+def colour_weight(replay, acc, tau):
+    r""":math:`w_c = \delta C\,T_i a_i`, the weight of a segment's colour (``acc``: the state before it)."""
+    return replay.dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau, TAU_MAX)))
 
 
 class Replay:

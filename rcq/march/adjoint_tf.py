@@ -52,6 +52,38 @@ against the TF's spacing (f samples per voxel), so most samples add in
 registers; :meth:`rcq.march.adjoint.Replay.by_cells` does the same for the
 grid's corners in physical mode.
 
+**One pass** (post-classified; :attr:`rcq.renderer.VolumeRenderer.tf_one_pass`). The replay needs the
+ray's final state only through :math:`R_i = C - C_{\le i}` and :math:`T_N` in :math:`w_\tau`, which is
+affine in them: with :math:`D_i = \delta C\cdot C_{\le i}`,
+
+.. math::
+
+    w_\tau = \underbrace{\delta C\cdot T_{i+1} c_i + D_i}_{P_i}
+        - \underbrace{(D_N + \delta T\,T_N)}_{Q},
+
+:math:`P_i` known as the march goes and Q a number per ray, known at its end. So an opacity point's
+gradient from one ray is :math:`\sum_i (P_i - Q)\,q_i = U - Q\,V` with :math:`U = \sum_i P_i q_i`,
+:math:`V = \sum_i q_i` (:math:`q_i` the sample's factor :math:`[\tau \le \tau_{max}]\,r\,[0 < \hat a <
+1]/(1-\alpha)` times the point's weight 1 - t or t). The march sums U and V per run of a TF segment,
+as it sums the colours' partials (which need only :math:`w_c`, known as it goes), adds them to the ray's
+own row (two float64 per ray and point, no two lanes writing one entry: a non-atomic add), and after the
+march each point takes :math:`\sum_{rays} (U - Q V)`: no primal march before the replay (measured:
+BENCHMARKS.md, "One pass").
+
+*Stability.* U and :math:`Q V` are each about :math:`C \sum q`, and their difference can be far smaller
+(a ray's late samples, whose :math:`w_\tau` is :math:`O(T_{i+1})`), so U, V, D and Q are float64:
+:math:`D_i` adds the float32 products :math:`\delta C\cdot(T_i a_i c_i)` (each within 3 float32
+roundings of itself, the compensated colour sum's error structure: relative to each term, not to C), and
+the rest is float64 arithmetic, whose rounding, :math:`2^{-52}(|P_i| + |Q|)\,q_i` per sample, stays
+below the float32 rounding of the two-pass :math:`w_\tau` wherever :math:`|w_\tau| > 2^{-28}(|P_i| +
+|Q|)`, and in all below :math:`2^{-51}(\|\delta C\|_1 c_{max} + |\delta T|)\sum_i q_i` per ray (:math:`|P_i|,
+|Q| \le \|\delta C\|_1 c_{max} + |\delta T|`, since :math:`T_{i+1} c_i + C_{\le i} \le c_{max}`
+channel by channel). Nothing is divided (DiffDVR's
+inversion divides by :math:`1 - \alpha`). The rows cost 16 K bytes per ray (K points); above
+:attr:`~rcq.renderer.VolumeRenderer.tf_one_pass_bytes` the renderer keeps two passes. Tested against the
+AD replay to the same bound as two passes, on near-opaque rays (T below float32's smallest normal) and
+fog (``tests/test_gradients_tf_explicit.py``, ``tests/test_tf_one_pass.py``).
+
 The linear TF takes this path, with the TF's colours or opacities asked and
 nothing else but the Phong coefficients (the renderer decides,
 :attr:`rcq.renderer.VolumeRenderer.tf_explicit`). Post-classified, the Phong
@@ -73,7 +105,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
-from rcq.march.adjoint import packet_mode, segment_weights
+from rcq.march.adjoint import colour_weight, packet_mode, segment_weights
 from rcq.optics.opacity import TAU_MAX
 from rcq.optics.shade import blinn_phong_factors
 from rcq.volume.classify import voxel_values
@@ -92,6 +124,13 @@ class RunState:
     inner: object
     key: mi.UInt32
     g: tuple
+
+
+@dataclass
+class OnePassState(RunState):
+    r""":class:`RunState` and, in one pass, :math:`D_i = \delta C\cdot C_{\le i}` summed in float64."""
+
+    D: object = None
 
 
 class _RunSums:
@@ -192,13 +231,50 @@ class TFAdjoint(_RunSums):
 
     PARTS = 8
 
-    def __init__(self, K: int, drop: int | None = None, absolute: bool = False):
+    def __init__(self, K: int, drop: int | None = None, absolute: bool = False, one_pass: bool = False,
+                 drop_q: bool = False):
         self.K = K
         #: tests only: sum the terms' magnitudes instead (the scale of a tolerance)
         self.absolute = absolute
         self.grad = dr.zeros(mi.Float, 4 * K)
         #: tests only: the partial (0-7: c_k rgb, a_k, c_k1 rgb, a_k1) left out, to show the tests see it
         self.drop = drop
+        #: no primal march before this one (see "One pass" in the module docstring)
+        self.one_pass = one_pass
+        if one_pass and absolute:
+            raise ValueError("TFAdjoint: the terms' magnitudes are the two-pass adjoint's (absolute=True)")
+        #: tests only (one pass): the final state's share Q left out
+        self.drop_q = drop_q
+        self.PARTS = 10 if one_pass else 8
+
+    @staticmethod
+    def rows_bytes(K: int, rays: int) -> int:
+        """The one-pass adjoint's per-ray rows (two float64 per ray and point)."""
+        return 16 * K * rays
+
+    def wrap(self, acc):
+        if not self.one_pass:
+            return super().wrap(acc)
+        n = dr.width(acc.tau)
+        F64 = dr.float64_array_t(mi.Float)
+        self.n, self.ray = n, dr.arange(mi.UInt32, n)
+        self.rows = dr.zeros(F64, 2 * self.K * n)  # (U, V) of point k and ray r at 2 (k n + r)
+        g = [dr.zeros(F64 if j in (3, 7, 8, 9) else mi.Float, n) for j in range(10)]
+        return OnePassState(acc, dr.full(mi.UInt32, NO_SEGMENT, n), tuple(g), dr.zeros(F64, n))
+
+    def unwrap(self, state):
+        acc = super().unwrap(state)
+        if self.one_pass:  # the opacities' share: sum over rays of U - Q V, per point
+            F64 = dr.float64_array_t(mi.Float)
+            Q = F64(0.0) if self.drop_q else state.D + F64(self.replay.dT) * F64(acc.transmittance())
+            dr.eval(Q, self.rows)  # the loop's outputs and its scatters in one kernel
+            i = dr.arange(mi.UInt32, self.K * self.n) * 2
+            U, V = dr.gather(F64, self.rows, i), dr.gather(F64, self.rows, i + 1)
+            W = U - dr.tile(Q * dr.full(F64, 1.0, self.n), self.K) * V
+            ga = mi.Float(dr.block_sum(W, self.n))
+            dr.scatter_reduce(dr.ReduceOp.Add, self.grad, ga, dr.arange(mi.UInt32, self.K) * 4 + 3)
+            self.rows = None
+        return acc
 
     def color_alpha(self):
         """The gradient as ``(mi.Color3f, mi.Float)``, K entries each."""
@@ -211,14 +287,23 @@ class TFAdjoint(_RunSums):
         point k1 = min(k + 1, K - 1), each one 4-wide scatter-add (a packet store on the CPU)."""
         mode = self._mode()
         k1 = dr.minimum(k + 1, self.K - 1)
-        for idx, part in ((k, g[:4]), (k1, g[4:])):
-            dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*part), idx, active, mode=mode)
+        if not self.one_pass:
+            for idx, part in ((k, g[:4]), (k1, g[4:])):
+                dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*part), idx, active, mode=mode)
+            return
+        for idx, col, U, V in ((k, g[:3], g[3], g[8]), (k1, g[4:7], g[7], g[9])):
+            dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*col, 0.0), idx, active, mode=mode)
+            row = idx * self.n + self.ray  # the ray's own row: no two lanes or threads write one entry
+            dr.scatter_reduce(dr.ReduceOp.Add, self.rows, mi.Vector2d(U, V), row, active,
+                              mode=dr.ReduceMode.NoConflicts)
 
     def stepper(self, replay, comp):
         """``step(state, tau, color, info) -> state``: the compositing step and the sample's eight partials
         (``info``: ``(k, k1, t, dc, da, r)`` from :func:`explicit_classifier` and the march's step ratio r).
         The weights are those of :meth:`rcq.march.adjoint.Replay.stepper`, formed the same way."""
         inner = comp  # the compositor itself (FloatFrontToBack)
+        if self.one_pass:
+            return self._one_pass_stepper(replay, comp)
 
         def step(state, tau, color_ad, info):
             k, _, t, dc, da, r = info
@@ -234,6 +319,38 @@ class TFAdjoint(_RunSums):
             u = 1.0 - t
             parts = [gc.x * u, gc.y * u, gc.z * u, ga * u, gc.x * t, gc.y * t, gc.z * t, ga * t]
             return self._add(state, new, k, parts)
+
+        return step
+
+    def _one_pass_stepper(self, replay, comp):
+        """The stepper without a primal march before it: the colours' partials as :meth:`stepper` forms
+        them, the opacities' as ``P q`` and ``q`` in float64 (``q`` = the opacity chain's factor times the
+        point's weight), summed per run and added to the ray's rows (see "One pass")."""
+        F64 = dr.float64_array_t(mi.Float)
+        self.replay = replay
+
+        def step(state, tau, color_ad, info):
+            k, _, t, dc, da, r = info
+            acc = state.inner
+            color = dr.detach(color_ad)
+            new = comp.step(acc, tau, color)
+            w_c = colour_weight(replay, acc, tau)
+            D = state.D  # delta C . C_{<= i}: this segment's colour added (drop_rest, tests: R_i = 0)
+            if not replay.drop_rest:
+                D = D + F64(dr.sum(w_c * color))
+            P = D + F64(dr.sum(replay.dC * (new.transmittance() * color)))
+            with dr.resume_grad():  # the Phong coefficients asked too: their share through AD
+                if dr.grad_enabled(color_ad):
+                    dr.backward_from(dr.sum(w_c * color_ad))
+            gc = w_c * dc
+            q = F64(dr.select(tau <= TAU_MAX, da * r, 0.0))
+            u = 1.0 - t
+            qu, qt = q * F64(u), q * F64(t)
+            parts = [gc.x * u, gc.y * u, gc.z * u, P * qu, gc.x * t, gc.y * t, gc.z * t, P * qt, qu, qt]
+            if self.drop in (3, 7):  # tests: an opacity partial left out is its U and V
+                parts[8 if self.drop == 3 else 9] = F64(0.0)
+            out = self._add(state, new, k, parts)
+            return OnePassState(out.inner, out.key, out.g, D)
 
         return step
 

@@ -1,0 +1,86 @@
+r"""The post-classified TF's explicit adjoint in one pass (rcq.march.adjoint_tf, "One pass").
+
+The one pass's gradients are held against the replay through Dr.Jit's AD to the derived bound of
+``tests/test_gradients_tf_explicit.py`` (every post-classified case there runs in one pass and in two).
+Here: that it is one march (not a primal march and a replay), that it falls back to two passes where its
+per-ray rows would not fit, what its hard rays are, and that leaving out the ray's final state's share Q
+(:math:`w_\tau = P_i - Q`) is detected.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.march.adjoint_tf import TFAdjoint
+from tests.conftest import grid_scene
+from tests.test_gradients_tf_explicit import KEYS, _case, _data, _render_grad
+
+
+@pytest.mark.parametrize("name", ["post hard points", "phong hard points", "jitter", "K=64", "pre"])
+def test_one_pass_is_one_march(name):
+    """Post-classified: one march (R.trace called once) in one pass, two (primal, replay) otherwise; the
+    pre-classified TF keeps two (its partials are per cell, not per TF point)."""
+    integrator, light, seed = _case(name)
+    data = _data(np.random.default_rng(2))
+    one, two = [], []
+    _render_grad(integrator, data, True, light=light, jitter_seed=seed, count=one)
+    _render_grad(integrator, data, True, light=light, jitter_seed=seed, one_pass=False, count=two)
+    assert len(two) == 2
+    assert len(one) == (2 if name == "pre" else 1)
+
+
+def test_rows_too_large_fall_back_to_two_passes(monkeypatch):
+    """Above ``tf_one_pass_bytes`` of per-ray rows (16 bytes per ray and TF point) the backward pass runs
+    two marches, and its gradient is the two-pass one bit for bit (the same code)."""
+    assert TFAdjoint.rows_bytes(7, 65536) == 16 * 7 * 65536
+    integrator, light, seed = _case("post hard points")
+    data = _data(np.random.default_rng(2))
+    monkeypatch.setattr("rcq.renderer.VolumeRenderer.tf_one_pass_bytes", 16 * 6 * 60 - 1)  # K = 6, 60 rays
+    fell, two = [], []
+    g_fell, _ = _render_grad(integrator, data, True, count=fell)
+    g_two, _ = _render_grad(integrator, data, True, one_pass=False, count=two)
+    assert len(fell) == 2
+    for a, b in zip(g_fell, g_two, strict=True):
+        np.testing.assert_array_equal(a, b)
+    monkeypatch.setattr("rcq.renderer.VolumeRenderer.tf_one_pass_bytes", 16 * 6 * 60)
+    fits = []
+    _render_grad(integrator, data, True, count=fits)
+    assert len(fits) == 1
+
+
+def test_the_hard_rays_are_there():
+    """The near-opaque case's rays reach a transmittance below float32's smallest normal (1.2e-38), where
+    the one pass's :math:`P_i - Q` is the difference of two nearly equal float64 sums; the fog case's stay
+    within 2 % of 1 (tests/test_gradients_tf_explicit.py checks both against AD)."""
+    data = _data(np.random.default_rng(2))
+    for name, check in (("near-opaque, no termination", lambda T: T.min() < 1.2e-38),
+                        ("fog-thin", lambda T: T.min() > 0.98)):
+        integrator, _, _ = _case(name)
+        d = grid_scene(data, integrator={"type": "raycast", **integrator}, res=(12, 10), scale=2.0)
+        scene = mi.load_dict(d)
+        rng = np.random.default_rng(5)
+        o = rng.normal(size=(60, 3))
+        o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
+        dd = rng.uniform(-0.6, 0.6, (60, 3)) - o
+        dd /= np.linalg.norm(dd, axis=1, keepdims=True)
+        ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*dd.T.astype(np.float32)))
+        with dr.suspend_grad():
+            T = np.array(scene.integrator().renderer.trace(scene, ray, mi.Bool(True))[1], dtype=np.float64)
+        assert check(T), (name, T.min())
+
+
+@pytest.mark.parametrize("name", ["post hard points", "near-opaque, no termination", "K=64 phong"])
+def test_leaving_out_the_final_state_is_detected(name):
+    """Without Q (``tf_one_pass_drop_q``) the opacities' gradient moves far beyond the bound (by more than
+    1e-2 of its largest entry), and the colours' does not move at all (their weight w_c is known as the
+    march goes: the same bits)."""
+    integrator, light, seed = _case(name)
+    data = _data(np.random.default_rng(2))
+    good, n = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
+    wrong, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed, drop_q=True)
+    assert n > 100 and KEYS[1].endswith("alpha")
+    np.testing.assert_array_equal(wrong[0], good[0])
+    assert np.abs(wrong[1] - good[1]).max() > 1e-2 * np.abs(good[1]).max()
