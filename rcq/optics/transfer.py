@@ -63,6 +63,25 @@ def _color3(name: str, value) -> np.ndarray:
     return _check_unit(name, arr)
 
 
+#: from this many control points on, a sample's TF segment is found by a binary search over the points'
+#: values (log2 K gathers from a table of K entries) instead of a chain of K comparisons and selects; the
+#: same segment, so the same bits (BENCHMARKS.md, "Many-point TFs")
+SEARCH_FROM = 32
+
+
+def _count_at_most(v, X, K: int):
+    """Dr.Jit: how many of the K sorted float32 values ``X`` (an array) are <= v, by a bitwise binary
+    search (``X[j] <= v`` holds on a prefix of X): 0 below the first and for NaN, K from the last on."""
+    n = mi.UInt32(0)
+    step = 1 << (K.bit_length() - 1)  # the largest power of two <= K
+    while step:
+        cand = n + step
+        ok = (cand <= K) & (dr.gather(mi.Float, X, dr.minimum(cand, K) - 1) <= v)
+        n = dr.select(ok, cand, n)
+        step >>= 1
+    return n
+
+
 @dataclass(frozen=True)
 class LinearTF:
     """Piecewise-linear transfer function through control points.
@@ -137,6 +156,16 @@ class LinearTF:
             return c + 0.0 * v, op(pts[0, 4]) + 0.0 * v, mi.Color3f(zero, zero, zero), zero
         slopes = np.diff(pts[:, 1:], axis=0) / np.diff(pts[:, 0])[:, None]
         slopes = np.vstack([slopes, np.zeros((1, 4))])  # constant past the last point
+        if K >= SEARCH_FROM:  # the segment k of the chain below (the last with v >= x_k), searched
+            X = mi.Float(pts[:, 0].astype(np.float32))
+            table = mi.Float(np.hstack([pts[:, 1:], slopes]).astype(np.float32).ravel())  # (K, 8): c, s
+            n = _count_at_most(v, X, K)
+            k = dr.maximum(n, 1) - 1
+            x_sel = dr.gather(mi.Float, X, k)
+            c_sel = dr.gather(mi.Vector4f, table, 2 * k)
+            s_sel = dr.select(n == 0, 0.0, dr.gather(mi.Vector4f, table, 2 * k + 1))  # below the first: flat
+            c_sel, s_sel = [c_sel[j] for j in range(4)], [s_sel[j] for j in range(4)]
+            return self._finish(v, x_sel, c_sel, s_sel)
         X = [op(x) for x in pts[:, 0]]
         Cs = [[op(c) for c in row] for row in pts[:, 1:]]
         S = [[op(c) for c in row] for row in slopes]
@@ -149,6 +178,11 @@ class LinearTF:
             for j in range(4):
                 c_sel[j] = dr.select(m, Cs[k][j], c_sel[j])
                 s_sel[j] = dr.select(m, S[k][j], s_sel[j])
+        return self._finish(v, x_sel, c_sel, s_sel)
+
+    @staticmethod
+    def _finish(v, x_sel, c_sel, s_sel):
+        """The segment's line at v, clipped, and its slopes where it is not clipped."""
         dv = v - x_sel
         raw = [dr.fma(s_sel[j], dv, c_sel[j]) for j in range(4)]
         # Rounding can push a steep segment a hair past its end values.
@@ -182,9 +216,12 @@ class LinearTF:
         pts = self.points
         K = pts.shape[0]
         X = mi.Float(pts[:, 0].astype(np.float32))
-        k = mi.UInt32(0)
-        for j in range(1, K):
-            k += dr.select(v >= dr.opaque(mi.Float, float(pts[j, 0])), mi.UInt32(1), mi.UInt32(0))
+        if K >= SEARCH_FROM:  # the count below, searched (v >= x_0 for every k > 0)
+            k = dr.maximum(_count_at_most(v, X, K), 1) - 1
+        else:
+            k = mi.UInt32(0)
+            for j in range(1, K):
+                k += dr.select(v >= dr.opaque(mi.Float, float(pts[j, 0])), mi.UInt32(1), mi.UInt32(0))
         k1 = dr.minimum(k + 1, K - 1)
         x0, x1 = dr.gather(mi.Float, X, k), dr.gather(mi.Float, X, k1)
         span = x1 - x0
