@@ -12,9 +12,11 @@ difference is what the gradient adds. Two ways:
   an integrator without an adjoint would do.
 
 f = samples per voxel (1 .. 64); a ray crosses about 32 voxels, so up to about
-2000 samples per ray.
+2000 samples per ray. ``--what tf``: the TF's colours and opacities instead (post-classified, the BENCH_TF
+of common.py: the explicit adjoint in one pass, whose per-ray rows grow with the rays and the TF's points,
+not with the steps).
 
-    python benchmarks/grad_memory.py [--fs 1,2,4,8,16,32,64] [--naive-max 16] [--json results-grad-memory.json]
+    python benchmarks/grad_memory.py [--fs 1,2,4,8,16,32,64] [--naive-max 16] [--what data|tf] [--json ...]
 """
 
 from __future__ import annotations
@@ -33,17 +35,23 @@ import numpy as np
 import rcq, drjit as dr, mitsuba as mi
 rcq.set_variant("llvm_ad_rgb")
 from common import sphere_density, volume_scene
-data = sphere_density(32) * 0.05
+from common import BENCH_TF
+tf = {{"tf": "linear", "tf_points": BENCH_TF}} if {what!r} == "tf" else {{}}
+data = sphere_density(32) * (1.0 if tf else 0.05)
 scene = mi.load_dict(volume_scene(data, res=128, integrator={{"type": "raycast", "samples_per_voxel": {f},
-                                                             "termination": 0.0}}))
-key = [k for k in mi.traverse(scene).keys() if k.endswith("sigma_t.data")][0]
+                                                             "termination": 0.0, **tf}}))
+keys = [k for k in mi.traverse(scene).keys() if k.endswith(("tf_points_color", "tf_points_alpha") if tf
+                                                           else "sigma_t.data")]
+key = keys[0]
 img = mi.render(scene, spp=1); dr.eval(img); dr.sync_thread()
 def rss():
     with open("/proc/self/status") as fh:
         return int([l for l in fh if l.startswith("VmRSS")][0].split()[1]) / 1024
 before = rss()
 params = mi.traverse(scene)
-dr.enable_grad(params[key]); params.update()
+for k in keys:
+    dr.enable_grad(params[k])
+params.update()
 w = mi.TensorXf(np.random.default_rng(0).uniform(0, 1, (128, 128, 3)).astype(np.float32))
 if {mode!r} == "replay":
     img = mi.render(scene, params=params, spp=1)
@@ -56,20 +64,21 @@ else:
         plan = R.gradient_plan(scene); plan.loop_mode = "evaluated"
         L, _ = R.sample(scene, ray, mi.Bool(True), sampler, plan=plan)
         dr.backward_from(dr.sum(L * mi.Color3f(w.array[0::3], w.array[1::3], w.array[2::3])))
-g = dr.grad(params[key]); dr.eval(g); dr.sync_thread()
+g = [dr.grad(params[k]) for k in keys]; dr.eval(g); dr.sync_thread()
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-print(before, peak, float(dr.sum(dr.abs(g.array))[0]))
+print(before, peak, sum(float(np.abs(np.array(x)).sum()) for x in g))
 """
 
 
-def run(mode: str, f: float) -> dict:
+def run(mode: str, f: float, what: str = "data") -> dict:
     t = time.perf_counter()
-    out = subprocess.run([sys.executable, "-c", CHILD.format(f=f, mode=mode)], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-c", CHILD.format(f=f, mode=mode, what=what)], capture_output=True,
+                         text=True,
                          cwd=__file__.rsplit("/", 1)[0], timeout=1800)
     if out.returncode != 0:
         return {"mode": mode, "f": f, "error": out.stderr.strip().splitlines()[-1][:300]}
     before, peak, gsum = (float(x) for x in out.stdout.split())
-    return {"mode": mode, "f": f, "rss_before_mib": round(before, 1), "peak_mib": round(peak, 1),
+    return {"mode": mode, "what": what, "f": f, "rss_before_mib": round(before, 1), "peak_mib": round(peak, 1),
             "added_mib": round(peak - before, 1), "grad_l1": gsum, "seconds": round(time.perf_counter() - t, 1)}
 
 
@@ -77,14 +86,17 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--fs", default="1,2,4,8,16,32,64")
     ap.add_argument("--naive-max", type=float, default=16.0, help="largest f for the naive way")
+    ap.add_argument("--what", default="data", choices=["data", "tf"],
+                    help="the gradient's parameter: the grid's data (physical mode) or the TF's colours and "
+                         "opacities (post-classified: the explicit adjoint, in one pass; replay only)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     rows = []
     for f in (float(x) for x in args.fs.split(",")):
         for mode in ("replay", "naive"):
-            if mode == "naive" and f > args.naive_max:
+            if mode == "naive" and (f > args.naive_max or args.what == "tf"):
                 continue
-            row = run(mode, f)
+            row = run(mode, f, args.what)
             rows.append(row)
             print(json.dumps(row), flush=True)
     if args.json:
