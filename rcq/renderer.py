@@ -489,7 +489,9 @@ class VolumeRenderer:
             lights, view = self._lights_and_view(scene)
             caches = None
             if classified is not None:
-                caches = {name: Cache() for name in CACHES}
+                # the forward's caches (its skip flags: pre-classified, the gradient's rule is the forward's,
+                # rcq.march.skip "Gradients", on the same classified values), the classified grid given
+                caches = dict(self.caches)
                 caches["classified"] = _Given(classified)
             plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=caches)
         return plan

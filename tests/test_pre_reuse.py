@@ -115,3 +115,30 @@ def test_shaded_goss_and_data_gradients_classify_afresh():
     R = scene.integrator().renderer
     with dr.resume_grad():
         assert R._classified_for_gradient(scene, R.gradient_inputs(scene)) is None
+
+
+def test_the_forward_skip_flags_serve_the_gradient_and_are_not_rebuilt(monkeypatch):
+    """Reusing the forward's classified grid, the gradient takes the forward's empty-block flags too (the
+    pre-classified gradient's rule is the forward's, rcq.march.skip "Gradients"): empty_blocks runs for the
+    first render only, not per gradient (it reads the classified grid's opacities back to the host: 0.1 s
+    per gradient on MNI at 256^2 before). Afresh (reuse off) the gradient builds its own."""
+    calls = []
+    original = renderer_module.empty_blocks
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(renderer_module, "empty_blocks", counted)
+    w = mi.TensorXf(np.random.default_rng(2).uniform(-1, 1, (14, 16, 3)).astype(np.float32))
+    scene, params = _scene(True)
+    assert scene.integrator().renderer.plan(scene).skipper is not None  # the scene skips
+    calls.clear()
+    g = [_gradient(scene, params, w) for _ in range(3)]
+    assert calls == []
+    assert all(np.array_equal(g[0], gi) or np.abs(g[0] - gi).max() <= 1e-6 * np.abs(g[0]).max() for gi in g)
+    old, p_old = _scene(False)
+    old.integrator().renderer.plan(old)
+    calls.clear()
+    _gradient(old, p_old, w)
+    assert len(calls) == 1
