@@ -41,6 +41,7 @@ from rcq.march.adjoint_tf import (
     classification_adjoint,
     explicit_classifier,
     explicit_pre_classifier,
+    voxel_segments,
 )
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box, transition_table
 from rcq.march.lights import scene_lights, view_direction
@@ -49,9 +50,9 @@ from rcq.march.scatter import MediaExit, Scattering, ShapeExit, env_draw, make_s
 from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
-from rcq.volume.classify import classified_lookup, make_classifier
+from rcq.volume.classify import classified_lookup, make_classifier, voxel_values
 from rcq.volume.grid import Grid, find_grids, volume_shapes
-from rcq.volume.lookup import DataLookup, fold_padding
+from rcq.volume.lookup import PAD, DataLookup, fold_padding
 from rcq.volume.preintegrate import make_table
 
 
@@ -243,6 +244,8 @@ class VolumeRenderer:
         self.last_steps = None
         #: the integrator's traversed values that may carry gradients (name -> Dr.Jit value)
         self.gradient_arrays: dict = {}
+        #: (grid key, the padded voxels' values): :meth:`_padded_values`
+        self._voxel_values = None
 
     def set_options(self, **changes) -> None:
         """Change options by their XML names (validated as XML is)."""
@@ -635,8 +638,13 @@ class VolumeRenderer:
             if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
                 rgba = plan.classify.rgba
                 classify = explicit_pre_classifier(rgba)
+                direct = None
+                if self.pre_direct and tf_inputs <= set(TF_ARRAYS) and plan.opts.shading == "none":
+                    tf = plan.opts.tf  # the classification's adjoint at the replay's flush (no grid of gradients)
+                    direct = voxel_segments(plan.grid, plan.opts, tf._tf, tf._color, tf._alpha,
+                                            self._padded_values(plan.grid, plan.opts))
                 replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
-                                       absolute=self.tf_explicit_absolute)
+                                       absolute=self.tf_explicit_absolute, direct=direct)
                 plan = dataclasses.replace(plan, classify=classify)
             elif tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
                 tf = plan.opts.tf
@@ -660,15 +668,16 @@ class VolumeRenderer:
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
             # the classification's adjoint: written out where only the TF is asked and it is unshaded (with
             # Phong the written-out pass recomputes every voxel's gradient: measured no faster than AD's)
-            if rgba is not None and not (tf_inputs <= set(TF_ARRAYS) and plan.opts.shading == "none"):
+            if rgba is not None and replay.tf.direct is None and not (tf_inputs <= set(TF_ARRAYS)
+                                                                      and plan.opts.shading == "none"):
                 dr.eval(replay.tf.grad)
                 with dr.resume_grad():  # the classified grid's gradient through the classification (by AD)
                     dr.backward_from(dr.sum(rgba.array * replay.tf.grad),
                                      flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             elif replay.tf is not None:
-                if rgba is not None:  # the classification's adjoint written out (rcq.march.adjoint_tf)
+                tf = plan.opts.tf
+                if rgba is not None and replay.tf.direct is None:  # the classification's adjoint written out
                     dr.eval(replay.tf.grad)
-                    tf = plan.opts.tf
                     lights, view = self._lights_and_view(scene)
                     gc, ga = classification_adjoint(plan.grid, plan.opts, lights, view, tf._tf, tf._color,
                                                     tf._alpha, replay.tf.grad, tf.points.shape[0])
@@ -700,6 +709,10 @@ class VolumeRenderer:
     #: the post-classified linear TF's colours and opacities by their explicit adjoint
     #: (:mod:`rcq.march.adjoint_tf`); False: through Dr.Jit's AD inside the replay
     tf_explicit = True
+    #: pre-classified (unshaded, the TF's colours and opacities alone): the classification's adjoint at the
+    #: replay's flush, per corner voxel to its TF points (:class:`rcq.march.adjoint_tf.PreAdjoint`, ``direct``);
+    #: False: the padded classified grid's gradient first, then a pass over every voxel
+    pre_direct = True
     #: post-classified, the explicit TF adjoint in one pass, without the primal march before it
     #: (:mod:`rcq.march.adjoint_tf`, "One pass"); False: a primal march, then the replay
     tf_one_pass = True
@@ -711,6 +724,17 @@ class VolumeRenderer:
     tf_explicit_drop = None
     #: tests only: the explicit TF adjoint sums the terms' magnitudes (a tolerance's scale)
     tf_explicit_absolute = False
+
+    def _padded_values(self, grid, opts):
+        """The padded grid's voxel values as the classification reads them (unshaded), kept while the grid
+        is the same (a TF fit changes the TF, not the data, from one gradient to the next)."""
+        key = (self._grid_key, grid.data_format)
+        if self._voxel_values is None or self._voxel_values[0] != key:
+            self._voxel_values = None
+            v, _, _ = voxel_values(grid, opts, PAD)
+            dr.eval(v)
+            self._voxel_values = (key, v)
+        return self._voxel_values[1]
 
     def _tf_explicit_inputs(self, inputs, plan) -> set | None:
         """The parameters asked, where the explicit adjoint applies (a linear TF, post-classified or

@@ -27,6 +27,7 @@ import pytest
 from rcq.march import adjoint_tf
 from rcq.optics.opacity import neg_log1m
 from rcq.optics.transfer import LinearTF
+from rcq.volume.lookup import PAD
 from tests.conftest import grid_scene
 from tests.test_gradients import SUN
 
@@ -153,16 +154,22 @@ def _case(name):
 
 
 POST = [c for c in CASES if not c.startswith("pre")]
+PRE = [c for c in CASES if c.startswith("pre")]
 
 
 @pytest.mark.parametrize("name", [*CASES, "post hard points, no read-ahead",
-                                  *(f"{c}, two passes" for c in POST)])
+                                  *(f"{c}, two passes" for c in POST), *(f"{c}, by the grid" for c in PRE)])
 def test_explicit_tf_adjoint_equals_the_replay_through_ad(name, monkeypatch):
     """Post-classified, in one pass (the default, rcq.march.adjoint_tf "One pass") and in two (a primal
-    march, then the replay: ``, two passes``), each held to the bound above."""
+    march, then the replay: ``, two passes``); pre-classified, unshaded, through each corner voxel's
+    classification at the flush (the default, ``PreAdjoint.direct``) and by the classified grid's gradient
+    (``, by the grid``); each held to the bound above."""
     if name.endswith(", no read-ahead"):  # the explicit replay reads ahead where the primal does; here neither
         monkeypatch.setattr("rcq.march.march.READ_AHEAD", False)
         name = name.removesuffix(", no read-ahead")
+    if name.endswith(", by the grid"):
+        monkeypatch.setattr("rcq.renderer.VolumeRenderer.pre_direct", False)
+        name = name.removesuffix(", by the grid")
     one_pass = not name.endswith(", two passes")
     name = name.removesuffix(", two passes")
     integrator, light, seed = _case(name)
@@ -343,3 +350,23 @@ def test_the_classification_adjoint_equals_ad_of_the_classification(monkeypatch)
     monkeypatch.setattr(LinearTF, "lookup_arrays", without_t)
     wrong = _classification_grads(mi.load_dict(d), G, True)
     assert max(np.abs(w - a).max() / np.abs(a).max() for w, a in zip(wrong, ad, strict=True)) > 0.05
+
+
+@pytest.mark.parametrize("shading", ["none", "phong"])
+def test_pre_direct_holds_no_grid_of_gradients(shading, monkeypatch):
+    """Unshaded, the pre-classified adjoint's target is the TF's 4K entries (the classification's adjoint at
+    the flush), not the padded grid's 4 per voxel; with Phong (whose classification's adjoint goes through
+    AD) it is the grid's."""
+    sizes = []
+    original = adjoint_tf.PreAdjoint.__init__
+
+    def spy(self, *a, **k):
+        original(self, *a, **k)
+        sizes.append((dr.width(self.grad), self.direct is not None))
+
+    monkeypatch.setattr(adjoint_tf.PreAdjoint, "__init__", spy)
+    integrator, light, seed = _case("pre" if shading == "none" else "pre phong")
+    _render_grad(integrator, _data(np.random.default_rng(2)), True, light=light, jitter_seed=seed)
+    K = 6  # PTS_HARD
+    padded = 4 * np.prod([n + 2 * PAD for n in (6, 7, 8)])  # _data's shape, padded on every side
+    assert sizes == ([(4 * K, True)] if shading == "none" else [(padded, False)])

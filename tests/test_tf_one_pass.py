@@ -34,7 +34,8 @@ def test_one_pass_is_one_march(name):
 
 def test_rows_too_large_fall_back_to_two_passes(monkeypatch):
     """Above ``tf_one_pass_bytes`` of per-ray rows (16 bytes per ray and TF point) the backward pass runs
-    two marches, and its gradient is the two-pass one bit for bit (the same code)."""
+    two marches, and its gradient is the two-pass one (the same code; to 1e-6 of the largest entry, as the
+    scatter-adds' order may vary from run to run)."""
     assert TFAdjoint.rows_bytes(7, 65536) == 16 * 7 * 65536
     integrator, light, seed = _case("post hard points")
     data = _data(np.random.default_rng(2))
@@ -44,7 +45,7 @@ def test_rows_too_large_fall_back_to_two_passes(monkeypatch):
     g_two, _ = _render_grad(integrator, data, True, one_pass=False, count=two)
     assert len(fell) == 2
     for a, b in zip(g_fell, g_two, strict=True):
-        np.testing.assert_array_equal(a, b)
+        assert np.abs(a - b).max() <= 1e-6 * np.abs(b).max()
     monkeypatch.setattr("rcq.renderer.VolumeRenderer.tf_one_pass_bytes", 16 * 6 * 60)
     fits = []
     _render_grad(integrator, data, True, count=fits)
@@ -75,12 +76,13 @@ def test_the_hard_rays_are_there():
 @pytest.mark.parametrize("name", ["post hard points", "near-opaque, no termination", "K=64 phong"])
 def test_leaving_out_the_final_state_is_detected(name):
     """Without Q (``tf_one_pass_drop_q``) the opacities' gradient moves far beyond the bound (by more than
-    1e-2 of its largest entry), and the colours' does not move at all (their weight w_c is known as the
-    march goes: the same bits)."""
+    1e-2 of its largest entry), and the colours' does not move (their weight w_c is known as the march
+    goes: the same terms, summed by scatter-adds whose order may vary from run to run, hence 1e-6 of the
+    largest entry)."""
     integrator, light, seed = _case(name)
     data = _data(np.random.default_rng(2))
     good, n = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
     wrong, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed, drop_q=True)
     assert n > 100 and KEYS[1].endswith("alpha")
-    np.testing.assert_array_equal(wrong[0], good[0])
+    assert np.abs(wrong[0] - good[0]).max() <= 1e-6 * np.abs(good[0]).max()
     assert np.abs(wrong[1] - good[1]).max() > 1e-2 * np.abs(good[1]).max()

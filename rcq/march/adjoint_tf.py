@@ -393,17 +393,41 @@ class PreAdjoint(_RunSums):
 
     PARTS = 32  # 8 corners' r, g, b, alpha, corner after corner
 
-    def __init__(self, classify, size: int, drop: int | None = None, absolute: bool = False):
+    def __init__(self, classify, size: int, drop: int | None = None, absolute: bool = False, direct=None):
         self.offsets = classify.offsets
-        self.grad = dr.zeros(mi.Float, size)
         self.drop, self.absolute = drop, absolute
+        #: the classification's adjoint at the flush (:func:`voxel_segments`: ``(t, code, K)``), or None: the
+        #: classified grid's gradient in :attr:`grad`, carried to the TF afterwards
+        self.direct = direct
+        # direct: float64, since every flush adds to the same 4K entries (float32 lost 2.6e-3 of the largest
+        # entry over the 10^6 flushes of a 256^2 MNI gradient)
+        self.grad = dr.zeros(mi.Float, size) if direct is None else dr.zeros(dr.float64_array_t(mi.Float),
+                                                                             4 * direct[2])
+
+    def color_alpha(self):
+        """(direct) The TF's gradient as ``(mi.Color3f, mi.Float)``, K entries each."""
+        i = dr.arange(mi.UInt32, self.direct[2]) * 4
+        g = [mi.Float(dr.gather(type(self.grad), self.grad, i + j)) for j in range(4)]
+        return mi.Color3f(g[0], g[1], g[2]), g[3]
 
     def _flush(self, base, g, active):
-        """Scatter-add the cell's partials: per corner its four channels, one 4-wide scatter-add."""
+        """Scatter-add the cell's partials: per corner its four channels, one 4-wide scatter-add; direct,
+        through the corner voxel's classification to its two TF points (two 4-wide scatter-adds)."""
         mode = self._mode()
         for j, off in enumerate(self.offsets):
-            dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*g[4 * j:4 * j + 4]), base + off, active,
-                              mode=mode)
+            part = g[4 * j:4 * j + 4]
+            if self.direct is None:
+                dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*part), base + off, active, mode=mode)
+                continue
+            t_arr, code_arr, K = self.direct
+            t = dr.gather(mi.Float, t_arr, base + off, active)
+            code = dr.gather(mi.UInt32, code_arr, base + off, active)
+            k = code & SEGMENT_MASK
+            gc = [dr.select((code & (1 << (24 + c))) != 0, part[c], 0.0) for c in range(4)]
+            u = 1.0 - t
+            for idx, wt in ((k, u), (dr.minimum(k + 1, K - 1), t)):
+                dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4d(*(x * wt for x in gc)), idx, active,
+                                  mode=mode)
 
     def stepper(self, replay, comp):
         """``step(state, tau, color, info) -> state`` (``info``: ``(base, w, da, r)``); the weights as
@@ -421,6 +445,29 @@ class PreAdjoint(_RunSums):
             return self._add(state, new, base, parts)
 
         return step
+
+
+#: the TF segment's bits in :func:`voxel_segments`' codes (the four clip brackets above them)
+SEGMENT_MASK = (1 << 24) - 1
+
+
+def voxel_segments(grid, opts, tf, color, alpha, v=None):
+    r"""``(t, code, K)`` per voxel of the padded grid (unshaded): the weight t of the voxel's value in its TF
+    segment k, and ``code = k | b_r << 24 | b_g << 25 | b_b << 26 | b_a << 27`` with the brackets
+    :math:`b = [0 < \hat c \le 1]` of :func:`classification_adjoint` (the derivative of the classification's
+    clips), so that a voxel's partials go to the TF's points k and k + 1 as there, at :class:`PreAdjoint`'s
+    flush (``direct``): the TF's gradient without the padded grid's (16 bytes per voxel) or the pass over
+    every voxel that carries it afterwards. The same voxels and values as :func:`classification_adjoint`
+    (``v``: the padded voxels' values, :func:`~rcq.volume.classify.voxel_values`, if the caller has them)."""
+    color, alpha = dr.detach(color), dr.detach(alpha)
+    if v is None:
+        v, _, _ = voxel_values(grid, opts, PAD)
+    k, _, t, raw_c, raw_a = tf.lookup_arrays(v, color, alpha)
+    code = mi.UInt32(k)
+    for c, raw in enumerate((raw_c.x, raw_c.y, raw_c.z, raw_a)):
+        code |= dr.select((raw > 0.0) & (raw <= 1.0), mi.UInt32(1 << (24 + c)), mi.UInt32(0))
+    dr.eval(t, code)
+    return t, code, tf.points.shape[0]
 
 
 def classification_adjoint(grid, opts, lights, view, tf, color, alpha, grad_rgba, K: int):
