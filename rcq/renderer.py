@@ -42,6 +42,7 @@ from rcq.march.adjoint_tf import (
     explicit_classifier,
     explicit_pre_classifier,
     voxel_segments,
+    voxel_shading,
 )
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box, transition_table
 from rcq.march.lights import scene_lights, view_direction
@@ -507,7 +508,8 @@ class VolumeRenderer:
         values; the primal and the replay march the same classified values). None elsewhere (the
         gradient plan classifies afresh, attached), or with :attr:`reuse_classified` off."""
         opts = self.options
-        if not (self.reuse_classified and self.tf_explicit and opts.order == "pre" and opts.shading == "none"
+        if not (self.reuse_classified and self.tf_explicit and opts.order == "pre"
+                and (opts.shading == "none" or self.pre_direct)
                 and opts.interpolation == "trilinear" and not opts.storage_bits and inputs
                 and set(inputs) <= set(TF_ARRAYS) and getattr(opts.tf, "kind", None) == "linear"):
             return None
@@ -639,10 +641,10 @@ class VolumeRenderer:
                 rgba = plan.classify.rgba
                 classify = explicit_pre_classifier(rgba)
                 direct = None
-                if self.pre_direct and tf_inputs <= set(TF_ARRAYS) and plan.opts.shading == "none":
+                if self.pre_direct and tf_inputs <= set(TF_ARRAYS):
                     tf = plan.opts.tf  # the classification's adjoint at the replay's flush (no grid of gradients)
-                    direct = voxel_segments(plan.grid, plan.opts, tf._tf, tf._color, tf._alpha,
-                                            self._padded_values(plan.grid, plan.opts))
+                    v, m = self._padded_values(plan.grid, plan.opts, *self._lights_and_view(scene))
+                    direct = voxel_segments(plan.grid, plan.opts, tf._tf, tf._color, tf._alpha, v, m)
                 replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
                                        absolute=self.tf_explicit_absolute, direct=direct)
                 plan = dataclasses.replace(plan, classify=classify)
@@ -725,15 +727,19 @@ class VolumeRenderer:
     #: tests only: the explicit TF adjoint sums the terms' magnitudes (a tolerance's scale)
     tf_explicit_absolute = False
 
-    def _padded_values(self, grid, opts):
-        """The padded grid's voxel values as the classification reads them (unshaded), kept while the grid
-        is the same (a TF fit changes the TF, not the data, from one gradient to the next)."""
-        key = (self._grid_key, grid.data_format)
+    def _padded_values(self, grid, opts, lights, view):
+        """``(v, m)``: the padded grid's voxel values as the classification reads them and, shaded, their
+        Phong factors (:func:`rcq.march.adjoint_tf.voxel_shading`; None unshaded), kept while the grid, the
+        lights, the view and the shading are the same (a TF fit changes the TF, not the data, from one
+        gradient to the next)."""
+        key = (self._grid_key, grid.data_format, opts.shading, opts.key("classified"),
+               [repr(li) for li in lights], [round(float(c), 6) for c in view])
         if self._voxel_values is None or self._voxel_values[0] != key:
             self._voxel_values = None
-            v, _, _ = voxel_values(grid, opts, PAD)
-            dr.eval(v)
-            self._voxel_values = (key, v)
+            v, g, x = voxel_values(grid, opts, PAD)
+            m = voxel_shading(grid, opts, lights, view, v, g, x) if opts.shading == "phong" else None
+            dr.eval(v, m)
+            self._voxel_values = (key, (v, m))
         return self._voxel_values[1]
 
     def _tf_explicit_inputs(self, inputs, plan) -> set | None:

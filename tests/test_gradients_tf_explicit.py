@@ -352,11 +352,11 @@ def test_the_classification_adjoint_equals_ad_of_the_classification(monkeypatch)
     assert max(np.abs(w - a).max() / np.abs(a).max() for w, a in zip(wrong, ad, strict=True)) > 0.05
 
 
-@pytest.mark.parametrize("shading", ["none", "phong"])
+@pytest.mark.parametrize("shading", ["none", "phong", "phong coefficients"])
 def test_pre_direct_holds_no_grid_of_gradients(shading, monkeypatch):
-    """Unshaded, the pre-classified adjoint's target is the TF's 4K entries (the classification's adjoint at
-    the flush), not the padded grid's 4 per voxel; with Phong (whose classification's adjoint goes through
-    AD) it is the grid's."""
+    """The pre-classified adjoint's target is the TF's 4K entries (the classification's adjoint at the
+    flush, unshaded or with Phong's factors), not the padded grid's 4 per voxel; with the Phong coefficients
+    asked too (whose share goes through AD) it is the grid's."""
     sizes = []
     original = adjoint_tf.PreAdjoint.__init__
 
@@ -366,7 +366,8 @@ def test_pre_direct_holds_no_grid_of_gradients(shading, monkeypatch):
 
     monkeypatch.setattr(adjoint_tf.PreAdjoint, "__init__", spy)
     integrator, light, seed = _case("pre" if shading == "none" else "pre phong")
-    _render_grad(integrator, _data(np.random.default_rng(2)), True, light=light, jitter_seed=seed)
+    keys = KEYS + (PHONG_KEYS if shading == "phong coefficients" else ())
+    _render_grad(integrator, _data(np.random.default_rng(2)), True, light=light, jitter_seed=seed, keys=keys)
     K = 6  # PTS_HARD
     padded = 4 * np.prod([n + 2 * PAD for n in (6, 7, 8)])  # _data's shape, padded on every side
-    assert sizes == ([(4 * K, True)] if shading == "none" else [(padded, False)])
+    assert sizes == ([(padded, False)] if shading == "phong coefficients" else [(4 * K, True)])

@@ -22,6 +22,7 @@ import pytest
 
 import rcq.renderer as renderer_module
 from tests.conftest import grid_scene
+from tests.test_gradients import SUN
 from tests.test_gradients_tf_explicit import PTS_HARD, _data
 
 KEYS = ("integrator.tf_points_color", "integrator.tf_points_alpha")
@@ -31,6 +32,8 @@ def _scene(reuse: bool, **extra):
     rng = np.random.default_rng(11)
     d = grid_scene(_data(rng, (10, 11, 12)), res=(16, 14), env=[0.5, 0.7, 1.0],
                    integrator={"type": "raycast", "tf": "linear", "tf_points": PTS_HARD, "order": "pre", **extra})
+    if extra.get("shading") == "phong":
+        d["sun"] = SUN
     scene = mi.load_dict(d)
     scene.integrator().renderer.reuse_classified = reuse
     params = mi.traverse(scene)
@@ -62,8 +65,9 @@ def count_classifications(monkeypatch):
     return calls
 
 
-@pytest.mark.parametrize("extra", [{}, {"termination": 0.2, "jitter": True}, {"empty_space_skipping": False}],
-                         ids=["plain", "termination, jitter", "no skipping"])
+@pytest.mark.parametrize("extra", [{}, {"termination": 0.2, "jitter": True}, {"empty_space_skipping": False},
+                                   {"shading": "phong"}],
+                         ids=["plain", "termination, jitter", "no skipping", "phong"])
 def test_the_forward_classification_gives_the_same_gradient_and_is_not_rebuilt(extra, count_classifications):
     w = mi.TensorXf(np.random.default_rng(2).uniform(-1, 1, (14, 16, 3)).astype(np.float32))
     s_new, p_new = _scene(True, **extra)
@@ -100,9 +104,15 @@ def test_arrays_that_differ_from_the_options_are_classified_afresh():
         assert R._classified_for_gradient(scene, R.gradient_inputs(scene)) is not None
 
 
-def test_shaded_goss_and_data_gradients_classify_afresh():
-    """Where the classification's adjoint goes through AD (Phong's gradient stencil, Goss's division) or
-    the data are asked too, the attached classification is needed: no reuse."""
+def test_shaded_goss_and_data_gradients_classify_afresh(monkeypatch):
+    """Where the classification's adjoint goes through AD (Phong's, with the adjoint at the flush off:
+    ``pre_direct``; Goss's division) or the data are asked too, the attached classification is needed: no
+    reuse. Phong with the adjoint at the flush (the default) reuses the forward's."""
+    scene, _ = _scene(True, shading="phong")
+    R = scene.integrator().renderer
+    with dr.resume_grad():
+        assert R._classified_for_gradient(scene, R.gradient_inputs(scene)) is not None
+    monkeypatch.setattr(renderer_module.VolumeRenderer, "pre_direct", False)
     for extra in ({"shading": "phong"}, {"interpolation": "goss"}):
         scene, _ = _scene(True, **extra)
         R = scene.integrator().renderer

@@ -419,10 +419,14 @@ class PreAdjoint(_RunSums):
             if self.direct is None:
                 dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*part), base + off, active, mode=mode)
                 continue
-            t_arr, code_arr, K = self.direct
+            t_arr, code_arr, K = self.direct[:3]
             t = dr.gather(mi.Float, t_arr, base + off, active)
             code = dr.gather(mi.UInt32, code_arr, base + off, active)
             k = code & SEGMENT_MASK
+            part = list(part)
+            if len(self.direct) > 3:  # shaded: c' = c m + s
+                m = dr.gather(mi.Vector4f, self.direct[3], base + off, active)
+                part[:3] = [part[c] * m[c] for c in range(3)]
             gc = [dr.select((code & (1 << (24 + c))) != 0, part[c], 0.0) for c in range(4)]
             u = 1.0 - t
             for idx, wt in ((k, u), (dr.minimum(k + 1, K - 1), t)):
@@ -451,14 +455,16 @@ class PreAdjoint(_RunSums):
 SEGMENT_MASK = (1 << 24) - 1
 
 
-def voxel_segments(grid, opts, tf, color, alpha, v=None):
+def voxel_segments(grid, opts, tf, color, alpha, v=None, m=None):
     r"""``(t, code, K)`` per voxel of the padded grid (unshaded): the weight t of the voxel's value in its TF
     segment k, and ``code = k | b_r << 24 | b_g << 25 | b_b << 26 | b_a << 27`` with the brackets
     :math:`b = [0 < \hat c \le 1]` of :func:`classification_adjoint` (the derivative of the classification's
     clips), so that a voxel's partials go to the TF's points k and k + 1 as there, at :class:`PreAdjoint`'s
     flush (``direct``): the TF's gradient without the padded grid's (16 bytes per voxel) or the pass over
     every voxel that carries it afterwards. The same voxels and values as :func:`classification_adjoint`
-    (``v``: the padded voxels' values, :func:`~rcq.volume.classify.voxel_values`, if the caller has them)."""
+    (``v``: the padded voxels' values, :func:`~rcq.volume.classify.voxel_values`, if the caller has them).
+    Shaded (Phong), ``m``: the voxels' shading factors (:func:`voxel_shading`), a fourth entry
+    ``(t, code, K, m)``: the colour's partial is :math:`m` times the bracket (:math:`c' = c\,m + s`)."""
     color, alpha = dr.detach(color), dr.detach(alpha)
     if v is None:
         v, _, _ = voxel_values(grid, opts, PAD)
@@ -467,7 +473,22 @@ def voxel_segments(grid, opts, tf, color, alpha, v=None):
     for c, raw in enumerate((raw_c.x, raw_c.y, raw_c.z, raw_a)):
         code |= dr.select((raw > 0.0) & (raw <= 1.0), mi.UInt32(1 << (24 + c)), mi.UInt32(0))
     dr.eval(t, code)
-    return t, code, tf.points.shape[0]
+    return (t, code, tf.points.shape[0]) if m is None else (t, code, tf.points.shape[0], m)
+
+
+def voxel_shading(grid, opts, lights, view, v=None, g=None, x=None):
+    """The padded grid's voxels' Phong factors m (:func:`~rcq.optics.shade.blinn_phong_factors`, the view
+    fixed as the classification fixes it), 4 per voxel (r, g, b, 0: one packet gather)."""
+    if v is None:
+        v, g, x = voxel_values(grid, opts, PAD)
+    m, _ = blinn_phong_factors(g, mi.Vector3f(*view), x, lights, opts.phong)
+    m = dr.detach(mi.Color3f(m))
+    flat = dr.zeros(mi.Float, 4 * dr.width(v))
+    base = dr.arange(mi.UInt32, dr.width(v)) * 4
+    for c in range(3):
+        dr.scatter(flat, m[c], base + c)
+    dr.eval(flat)
+    return flat
 
 
 def classification_adjoint(grid, opts, lights, view, tf, color, alpha, grad_rgba, K: int):
