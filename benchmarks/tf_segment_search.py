@@ -1,10 +1,12 @@
-"""The linear TF's segment search: K - 1 comparisons (rcq's LinearTF.lookup_arrays) against a binary search.
+"""The linear TF's segment: a chain over the K points against rcq's binary search (transfer.SEARCH_FROM).
 
-A 64-entry TF (the TF reconstruction's), 4M random values; the segment k and the interpolated colour and
-opacity (eight gathers), evaluated alternately ``--repeats`` times; medians. The binary search finds the same
-k (the positions increase strictly: checked here).
+K-entry TFs (evenly spaced points, random colours), 4M random values; each of rcq's two lookups, the forward's
+``LinearTF.eval_with_slopes`` (a chain of K comparisons and nine selects) and the adjoint's
+``LinearTF.lookup_arrays`` (K - 1 comparisons counted, then eight gathers), with the chain and with the search
+(``SEARCH_FROM`` set above K, then to 1), evaluated alternately ``--repeats`` times; medians, and whether the
+two give the same bits (they find the same segment).
 
-    python benchmarks/tf_segment_search.py [--entries 64] [--repeats 7] [--json results-tfadj-search.json]
+    python benchmarks/tf_segment_search.py [--entries 7 16 32 64 128 256] [--repeats 7] [--json ...]
 """
 
 from __future__ import annotations
@@ -20,9 +22,9 @@ from common import git_rev, machine
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--entries", type=int, default=64)
+    ap.add_argument("--entries", type=int, nargs="+", default=[7, 16, 32, 64, 128, 256])
     ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--json", default="results-tfadj-search.json")
+    ap.add_argument("--json", default="results-tf-segment-search.json")
     args = ap.parse_args(argv)
     import rcq
 
@@ -30,57 +32,45 @@ def main(argv=None) -> int:
     import drjit as dr
     import mitsuba as mi
 
-    from rcq.optics.transfer import LinearTF
+    from rcq.optics import transfer
 
     rng = np.random.default_rng(0)
-    K = args.entries
-    tf = LinearTF(np.column_stack([np.linspace(0, 1, K), rng.uniform(0, 1, (K, 4))]))
-    X = mi.Float(tf.points[:, 0].astype(np.float32))
-    col = mi.Color3f(*rng.uniform(0, 1, (3, K)).astype(np.float32))
-    al = mi.Float(rng.uniform(0, 1, K).astype(np.float32))
     V = mi.Float(rng.uniform(-0.1, 1.1, 1 << 22).astype(np.float32))
-
-    def binary(v):
-        k = mi.UInt32(0)
-        step = 1 << ((K - 1).bit_length() - 1)
-        while step >= 1:
-            cand = k + step
-            x = dr.gather(mi.Float, X, dr.minimum(cand, K - 1))
-            k = dr.select((cand < K) & (v >= x), cand, k)
-            step >>= 1
-        return k
-
-    def comparisons(v):
-        k = mi.UInt32(0)
-        for j in range(1, K):
-            k += dr.select(v >= dr.opaque(mi.Float, float(tf.points[j, 0])), mi.UInt32(1), mi.UInt32(0))
-        return k
-
-    def lookup(search, v):
-        k = search(v)
-        k1 = dr.minimum(k + 1, K - 1)
-        x0, x1 = dr.gather(mi.Float, X, k), dr.gather(mi.Float, X, k1)
-        t = dr.clip((v - x0) / dr.select(x1 > x0, x1 - x0, 1.0), 0.0, 1.0)
-        c0, c1 = dr.gather(mi.Color3f, col, k), dr.gather(mi.Color3f, col, k1)
-        a0, a1 = dr.gather(mi.Float, al, k), dr.gather(mi.Float, al, k1)
-        return dr.fma(t, c1 - c0, c0), dr.fma(t, a1 - a0, a0), k
-
-    same = np.array_equal(np.array(binary(V)), np.array(comparisons(V)))
-    times = {"comparisons": [], "binary": []}
-    for rep in range(args.repeats + 1):
-        for name, search in (("comparisons", comparisons), ("binary", binary)):
-            c, a, k = lookup(search, V + 0.0)
-            t0 = time.perf_counter()
-            dr.eval(c, a, k)
-            dr.sync_thread()
-            if rep:  # the first: tracing and compiling
-                times[name].append(time.perf_counter() - t0)
-    med = {n: statistics.median(t) for n, t in times.items()}
-    print(f"K = {K}: comparisons {med['comparisons'] * 1e3:.1f} ms, binary search {med['binary'] * 1e3:.1f} ms "
-          f"(same k: {same})")
+    rows = []
+    for K in args.entries:
+        tf = transfer.LinearTF(np.column_stack([np.linspace(0, 1, K), rng.uniform(0, 1, (K, 4))]))
+        col = mi.Color3f(*tf.points[:, 1:4].T.astype(np.float32))
+        al = mi.Float(tf.points[:, 4].astype(np.float32))
+        fns = {"eval_with_slopes": lambda v, tf=tf: tf.eval_with_slopes(v),
+               "lookup_arrays": lambda v, tf=tf, col=col, al=al: tf.lookup_arrays(v, col, al)}
+        times = {f"{f}_{w}": [] for f in fns for w in ("chain", "search")}
+        same = True
+        for rep in range(args.repeats + 1):
+            for f, fn in fns.items():
+                outs = []
+                for w, sf in (("chain", 10 ** 9), ("search", 1)):
+                    transfer.SEARCH_FROM = sf
+                    out = fn(V + 0.0)
+                    t0 = time.perf_counter()
+                    dr.eval(out)
+                    dr.sync_thread()
+                    if rep:  # the first: tracing and compiling
+                        times[f"{f}_{w}"].append(time.perf_counter() - t0)
+                    else:
+                        outs.append([np.array(o) for o in out])
+                if not rep:
+                    same &= all(np.array_equal(a, b) for a, b in zip(*outs, strict=True))
+        transfer.SEARCH_FROM = 32
+        med = {n: statistics.median(t) for n, t in times.items()}
+        row = {"K": K, "same_bits": bool(same), "median_s": med, "all": times}
+        rows.append(row)
+        ms = {n: f"{t * 1e3:.1f} ms" for n, t in med.items()}
+        print(f"K = {K:3d}: eval_with_slopes chain {ms['eval_with_slopes_chain']}, search "
+              f"{ms['eval_with_slopes_search']}; lookup_arrays chain {ms['lookup_arrays_chain']}, search "
+              f"{ms['lookup_arrays_search']} (same bits: {same})", flush=True)
     with open(args.json, "w", encoding="utf-8") as fh:
         json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "args": vars(args),
-                   "same_k": same, "median_s": med, "all": times}, fh, indent=1)
+                   "rows": rows}, fh, indent=1)
     return 0
 
 
