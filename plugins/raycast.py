@@ -116,6 +116,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         """The film prepared, a seeded sampler and the camera rays, as Mitsuba's AD integrators make them."""
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
+        self.renderer.sensor = sensor
         base = mi.ad.integrators.common.ADIntegrator
         sampler, spp = base.prepare(self, sensor, seed, spp, self.aov_names())
         ray, weight, pos = base.sample_rays(self, scene, sensor, sampler)
@@ -190,6 +191,12 @@ class RaycastIntegrator(mi.SamplingIntegrator):
 
     #: tests only: a replay without the colour still to come (to show that the tests detect it)
     _drop_rest = False
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        """Mitsuba's render, the sensor noted first: ``sample`` sees rays only, and the camera's medium
+        and direction are the rendered sensor's (``mi.render(scene, sensor=1)``), not the first one's."""
+        self.renderer.sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        return super().render(scene, sensor, seed, spp, develop, evaluate)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         L, aovs = self.renderer.sample(scene, ray, active, sampler)

@@ -243,6 +243,16 @@ class VolumeRenderer:
         self.last_steps = None
         #: the integrator's traversed values that may carry gradients (name -> Dr.Jit value)
         self.gradient_arrays: dict = {}
+        #: the sensor being rendered (set by the plugin for each render, ``mi.render(scene, sensor=...)``):
+        #: its ``medium`` says whether the camera starts inside a volume, its direction shades ``order="pre"``;
+        #: None: the scene's first sensor
+        self.sensor = None
+
+    def _sensor(self, scene):
+        """The sensor being rendered (:attr:`sensor`), else the scene's first (None without sensors)."""
+        if self.sensor is not None:
+            return self.sensor
+        return scene.sensors()[0] if scene.sensors() else None
 
     def set_options(self, **changes) -> None:
         """Change options by their XML names (validated as XML is)."""
@@ -363,7 +373,7 @@ class VolumeRenderer:
                     f"shading={self.options.shading!r} needs a 'directional' or 'point' "
                     "emitter in the scene (the environment does not light the shading model)"
                 )
-            return lights, view_direction(scene)
+            return lights, view_direction(scene, self._sensor(scene))
         if any(self.scattering(scene, g) is not None for g in self._grids):
             return scene_lights(scene), (0.0, 0.0, 1.0)
         return (), (0.0, 0.0, 1.0)
@@ -556,7 +566,8 @@ class VolumeRenderer:
         intervals = None
         sensor_medium = None
         if not self._box_path:
-            sensor_medium = scene.sensors()[0].get_medium() if scene.sensors() else None
+            sensor = self._sensor(scene)  # volpath starts in the rendered sensor's medium
+            sensor_medium = sensor.get_medium() if sensor is not None else None
         if len(plans) > 1 or len(plan.grid.shapes) > 1:
             # several volumes, or one medium in several shapes: pieces by volpath's rule (rcq.march.extent)
             media = [p.grid.medium for p in plans]

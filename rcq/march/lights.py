@@ -47,9 +47,10 @@ def scene_lights(scene) -> list[Light]:
     return lights
 
 
-def view_direction(scene, sensor: int = 0) -> tuple:
-    """Unit direction from the volume towards the camera (minus its forward axis)."""
-    params = mi.traverse(scene.sensors()[sensor])
+def view_direction(scene, sensor=0) -> tuple:
+    """Unit direction from the volume towards the camera (minus its forward axis); ``sensor``: the
+    scene's sensor index or a sensor object (the one being rendered)."""
+    params = mi.traverse(scene.sensors()[sensor] if isinstance(sensor, int) else sensor)
     m = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
     forward = m[:3, 2] / np.linalg.norm(m[:3, 2])
     return tuple(float(-c) for c in forward)
