@@ -192,14 +192,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     #: tests only: a replay without the colour still to come (to show that the tests detect it)
     _drop_rest = False
 
-    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
-        """Mitsuba's render, the sensor noted first: ``sample`` sees rays only, and the camera's medium
-        and direction are the rendered sensor's (``mi.render(scene, sensor=1)``), not the first one's."""
-        self.renderer.sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
-        return super().render(scene, sensor, seed, spp, develop, evaluate)
-
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        L, aovs = self.renderer.sample(scene, ray, active, sampler)
+        # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium)
+        self.renderer.sensor = None
+        L, aovs = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium)
         return L, mi.Bool(active), aovs
 
     def aov_names(self):

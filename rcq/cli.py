@@ -54,6 +54,9 @@ def _friendly(exc: BaseException) -> str:
         visited.add(id(seen))
         seen = seen.__cause__ or seen.__context__
     text = str(exc)
+    inner = exc.__cause__ or exc.__context__
+    if "(see above)" in text and inner is not None:  # Dr.Jit's wrapper (mi.render's custom op): say its cause
+        return _friendly(inner)
     for marker in ("OptionError: ", "SceneError: ", "BackendError: ", "RcqError: "):
         if marker in text:
             return text.rsplit(marker, 1)[1].strip().splitlines()[0]

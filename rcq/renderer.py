@@ -55,8 +55,19 @@ from rcq.volume.lookup import DataLookup, fold_padding
 from rcq.volume.preintegrate import make_table
 
 
+def _rgb_only() -> None:
+    """rcq's colours (a TF's, single scattering's, a back-to-front background) are RGB: in a spectral
+    variant (wavelengths sampled per ray) they have no meaning, and Mitsuba's ``mi.Spectrum`` refuses them."""
+    if mi.is_spectral:
+        raise OptionError(
+            f"raycast: variant {mi.variant()!r} is spectral: a transfer function's colours, single scattering "
+            "and back-to-front compositing work in RGB; use an *_rgb or *_mono variant (e.g. llvm_ad_rgb). "
+            "Physical mode without scattering (albedo 0) renders in spectral variants")
+
+
 def _to_color(spec):
     """The variant's spectrum -> ``mi.Color3f`` (mono: grey)."""
+    _rgb_only()
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
         v = spec[0] if dr.size_v(spec) != 1 else spec
         return mi.Color3f(v, v, v)
@@ -65,9 +76,14 @@ def _to_color(spec):
 
 def _to_spectrum(color):
     """``mi.Color3f`` -> the variant's spectrum type (RGB or mono)."""
+    _rgb_only()
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
         return mi.Spectrum(mi.luminance(color))
     return mi.Spectrum(color)
+
+
+#: ``camera_medium`` not given: the medium of the sensor being rendered (:attr:`VolumeRenderer.sensor`)
+_SENSORS = object()
 
 
 class _Given:
@@ -243,9 +259,10 @@ class VolumeRenderer:
         self.last_steps = None
         #: the integrator's traversed values that may carry gradients (name -> Dr.Jit value)
         self.gradient_arrays: dict = {}
-        #: the sensor being rendered (set by the plugin for each render, ``mi.render(scene, sensor=...)``):
-        #: its ``medium`` says whether the camera starts inside a volume, its direction shades ``order="pre"``;
-        #: None: the scene's first sensor
+        #: the sensor whose rays are traced (the plugin sets it for gradients, from ``mi.render(scene,
+        #: sensor=...)``): its ``medium`` says whether the camera starts inside a volume (unless ``sample``
+        #: is given the camera's medium, as Mitsuba's render gives it), its direction shades
+        #: ``order="pre"``; None: the scene's first sensor
         self.sensor = None
 
     def _sensor(self, scene):
@@ -533,11 +550,13 @@ class VolumeRenderer:
     #: (:meth:`_classified_for_gradient`); False: classified afresh with the TF attached
     reuse_classified = True
 
-    def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None):
+    def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None,
+              camera_medium=_SENSORS):
         """``(C, T, L_env, steps)`` of camera rays: the march and the environment seen through it.
 
         ``plan``: the march's pieces (default :meth:`plan`; :meth:`gradient_plan`
-        for gradients); ``replay``, ``keep``: see :func:`rcq.march.march.march`.
+        for gradients); ``replay``, ``keep``: see :func:`rcq.march.march.march`; ``camera_medium``: the
+        medium the camera rays start in (None: none; default: :attr:`sensor`'s, as volpath starts there).
         Several volumes (one plan each) take :func:`rcq.march.march.march_volumes`."""
         plans = self.plans(scene) if plan is None else [plan]
         if len(plans) == 1:
@@ -557,6 +576,7 @@ class VolumeRenderer:
             si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.d))
             si.wi = -ray.d
             si.t = dr.inf
+            si.wavelengths = ray.wavelengths  # spectral variants: the ray's (else the sky evaluates to 0)
             L_env = env.eval(si, active)
         back_to_front = self.options.compositing == "back_to_front"
         bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
@@ -566,8 +586,10 @@ class VolumeRenderer:
         intervals = None
         sensor_medium = None
         if not self._box_path:
-            sensor = self._sensor(scene)  # volpath starts in the rendered sensor's medium
-            sensor_medium = sensor.get_medium() if sensor is not None else None
+            sensor_medium = camera_medium
+            if sensor_medium is _SENSORS:  # volpath starts in the rendered sensor's medium
+                sensor = self._sensor(scene)
+                sensor_medium = sensor.get_medium() if sensor is not None else None
         if len(plans) > 1 or len(plan.grid.shapes) > 1:
             # several volumes, or one medium in several shapes: pieces by volpath's rule (rcq.march.extent)
             media = [p.grid.medium for p in plans]
@@ -752,8 +774,8 @@ class VolumeRenderer:
     #: fold alone takes 16 ms against the gather adjoint's 39 ms
     explicit_fold = False
 
-    def sample(self, scene, ray, active=True, sampler=None, plan=None):
-        C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan)
+    def sample(self, scene, ray, active=True, sampler=None, plan=None, camera_medium=_SENSORS):
+        C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium)
         back_to_front = self.options.compositing == "back_to_front"
         if self.count_samples:
             self.last_steps = steps

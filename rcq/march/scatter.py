@@ -75,6 +75,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.errors import OptionError
 from rcq.march import segments
 from rcq.march.extent import next_medium
 from rcq.march.intervals import unit_box_interval
@@ -351,7 +352,10 @@ def sample_hg(wi, g: float, u):
 
 
 def _color(spec):
-    """The variant's spectrum -> ``mi.Color3f`` (mono: grey)."""
+    """The variant's spectrum -> ``mi.Color3f`` (mono: grey); spectral variants are refused."""
+    if mi.is_spectral:
+        raise OptionError(f"raycast: variant {mi.variant()!r} is spectral: single scattering works in RGB; "
+                          "use an *_rgb or *_mono variant (e.g. llvm_ad_rgb)")
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
         v = spec[0] if dr.size_v(spec) != 1 else spec
         return mi.Color3f(v, v, v)
