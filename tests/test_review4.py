@@ -146,3 +146,58 @@ def test_the_cli_says_the_cause_of_an_error_raised_inside_mi_render():
     except RuntimeError as exc:
         line = cli._friendly(exc)
     assert line == "Input has the wrong size (expected 4 elements, got 3)."
+
+
+def test_a_scan_with_nan_or_inf_is_refused_naming_the_scan_and_the_voxel(tmp_path):
+    # Before: a .npy or NRRD scan with one NaN failed with "transfer function: colour map 'range' needs finite
+    # lo < hi (got [nan, nan])" (the preset's percentiles of NaN data): the TF was blamed, not the data.
+    import SimpleITK as sitk
+
+    from rcq import cli
+
+    vol = np.arange(4 * 5 * 6, dtype=np.float32).reshape(6, 5, 4)  # (z, y, x)
+    vol[2, 3, 1] = np.nan
+    vol[4, 0, 0] = np.inf
+    np.save(tmp_path / "nan.npy", vol.transpose(2, 1, 0))  # .npy is indexed [x, y, z]
+    sitk.WriteImage(sitk.GetImageFromArray(vol), str(tmp_path / "nan.nrrd"))
+    for name in ("nan.npy", "nan.nrrd"):
+        from rcq.errors import SceneError
+        from rcq.scan import prepare
+
+        with pytest.raises(SceneError, match=r"holds 2 NaN/Inf values \(first at voxel x,y,z=\(1, 3, 2\)\)"):
+            prepare(str(tmp_path / name), warn=lambda _: None)
+    assert cli.main(["render", str(tmp_path / "nan.npy"), "-o", str(tmp_path / "x.png"), "--res", "8", "-q"]) == 2
+    # integer scans cannot hold NaN: unaffected (and an all-finite float scan passes)
+    vol[2, 3, 1] = vol[4, 0, 0] = 0
+    np.save(tmp_path / "ok.npy", vol.transpose(2, 1, 0))
+    prepare(str(tmp_path / "ok.npy"), warn=lambda _: None)
+
+
+def test_a_scans_background_must_be_finite_and_non_negative(tmp_path):
+    # Before: rcq render scan.npy --background nan rendered a black background (Mitsuba drops NaN samples,
+    # silently) and --background=-1 a negative one; both exited 0.
+    from rcq.errors import OptionError
+    from rcq.scan import prepare
+
+    vol = np.zeros((6, 5, 4), np.float32)
+    vol[2:4, 2:4, 1:3] = 1
+    np.save(tmp_path / "s.npy", vol.transpose(2, 1, 0))
+    for bg in ([float("nan")], [0.2, -1.0, 0.3], [float("inf")]):
+        with pytest.raises(OptionError, match="'background' must be finite radiances >= 0"):
+            prepare(str(tmp_path / "s.npy"), background=bg, warn=lambda _: None)
+    prepare(str(tmp_path / "s.npy"), background=[0.0], warn=lambda _: None)  # one number: grey, as --background 0
+
+
+def test_a_raw_scan_refuses_a_negative_offset_and_non_positive_shape(tmp_path):
+    # Before: --offset -4 said "needs 15360 bytes after an offset of -4, but the file has 15364" (the size plus
+    # 4: the subtraction of a negative offset), and a zero axis fell through to the size check.
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    raw = tmp_path / "v.raw"
+    np.zeros(24, np.int16).tofile(raw)
+    with pytest.raises(SceneError, match=r"'offset' a byte count >= 0 \(got shape 2,3,4, offset -4\)"):
+        read_scan(str(raw), shape=(2, 3, 4), dtype="int16", offset=-4)
+    with pytest.raises(SceneError, match=r"three positive voxel counts"):
+        read_scan(str(raw), shape=(0, 3, 4), dtype="int16")
+    assert read_scan(str(raw), shape=(2, 3, 4), dtype="int16").data.shape == (4, 3, 2)

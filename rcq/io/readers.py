@@ -68,6 +68,12 @@ class Scan:
                              f"{self.data.shape}")
         if not np.all(np.isfinite(self.spacing)) or np.any(self.spacing <= 0):
             raise SceneError(f"scan {self.source!r}: voxel spacing must be positive (got {self.spacing.tolist()})")
+        if self.data.dtype.kind in "fc":
+            bad = ~np.isfinite(self.data)
+            if bad.any():  # else the presets' percentiles become NaN and the error names the TF
+                idx = tuple(int(i) for i in np.argwhere(bad)[0][::-1])
+                raise SceneError(f"scan {self.source!r} holds {int(bad.sum())} NaN/Inf values (first at voxel "
+                                 f"x,y,z={idx}); clean the data before rendering (e.g. numpy.nan_to_num)")
 
     @property
     def shape_xyz(self) -> tuple[int, int, int]:
@@ -165,6 +171,9 @@ def _read_raw(path: str, shape, dtype, byte_order: str, offset: int) -> np.ndarr
     except TypeError:
         raise SceneError(f"raw: 'dtype' {dtype!r} is not a NumPy dtype (e.g. uint8, int16, float32)") from None
     x, y, z = (int(s) for s in shape)
+    if min(x, y, z) < 1 or int(offset) < 0:
+        raise SceneError(f"raw: 'shape' must be three positive voxel counts and 'offset' a byte count >= 0 "
+                         f"(got shape {x},{y},{z}, offset {offset})")
     need = x * y * z * dt.itemsize
     have = os.path.getsize(path) - offset
     if have != need:

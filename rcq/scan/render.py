@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import os
 import tempfile
 import time
@@ -61,6 +62,9 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
     az, el = view_angles(view, azimuth, elevation)
     if res <= 0 or spp <= 0:
         raise OptionError(f"'res' and 'spp' must be positive (got {res}, {spp})")
+    background = tuple(float(b) for b in np.broadcast_to(np.asarray(background, dtype=np.float64).ravel(), (3,)))
+    if not all(math.isfinite(b) and b >= 0 for b in background):  # Mitsuba drops NaN samples: black, silently
+        raise OptionError(f"'background' must be finite radiances >= 0 (got {list(background)})")
     settings = SceneSettings(azimuth=az, elevation=el, res=res, spp=spp, samples_per_voxel=samples_per_voxel,
                              background=tuple(background), shading=dict(p.shading),
                              light=1.0 if p.shading.get("shading", "none") != "none" else 0.0)
