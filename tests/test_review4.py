@@ -201,3 +201,23 @@ def test_a_raw_scan_refuses_a_negative_offset_and_non_positive_shape(tmp_path):
     with pytest.raises(SceneError, match=r"three positive voxel counts"):
         read_scan(str(raw), shape=(0, 3, 4), dtype="int16")
     assert read_scan(str(raw), shape=(2, 3, 4), dtype="int16").data.shape == (4, 3, 2)
+
+
+def test_sweep_fresh_removes_the_sweeps_files_and_not_the_users(tmp_path):
+    # Before: --fresh removed every .exr, .png, .json and .csv in the folder: `rcq sweep ... -o . --fresh` in a
+    # folder holding one's target.exr, notes.json or a scan's table deleted them with the old sweep.
+    from rcq import cli
+
+    out = tmp_path / "sw"
+    base = ["sweep", "iso", "-D", "res=8", "-q", "-o", str(out)]
+    assert cli.main(base + ["--param", "samples_per_voxel=1,2"]) == 0
+    mine = {"target.exr": b"not a sweep's", "notes.json": b'{"mine": 1}', "table.csv": b"a,b", "photo.png": b"x"}
+    for n, body in mine.items():
+        (out / n).write_bytes(body)
+    assert cli.main(base + ["--param", "order=pre,post", "--fresh"]) == 0
+    left = {p.name for p in out.iterdir()}
+    assert set(mine) <= left  # the user's files stay, unchanged
+    assert all((out / n).read_bytes() == body for n, body in mine.items())
+    # the old sweep's images, records and difference images are gone; the new sweep's are there
+    assert not any(n.startswith(("samples_per_voxel-", "diff_samples_per_voxel")) for n in left)
+    assert {"order-pre.exr", "order-post.exr", "order-pre.json", "results.json", "sweep.json"} <= left

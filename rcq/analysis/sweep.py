@@ -176,6 +176,27 @@ def _render_twice(scene, spp, seed: int):
     return img, first, warm
 
 
+def _sweep_outputs(out_dir: str) -> list[str]:
+    """The files of a sweep in ``out_dir`` (what ``--fresh`` removes): its tables, manifest, contact sheet and
+    reference, and each image whose record (``NAME.json`` with a config and a key) is there with its PNG and
+    difference image. Other files (the user's own images, notes, data) are not a sweep's and stay."""
+    names = set(os.listdir(out_dir))
+    out = {n for n in (MANIFEST, "results.json", "results.csv", "contact_sheet.png", "reference.exr",
+                       "reference.png") if n in names}
+    for n in names:
+        if not n.endswith(".json") or n in out:
+            continue
+        try:
+            with open(os.path.join(out_dir, n), encoding="utf-8") as fh:
+                rec = json.load(fh)
+        except (OSError, ValueError):
+            continue
+        if isinstance(rec, dict) and "config" in rec and "key" in rec:
+            stem = n[:-5]
+            out |= {m for m in (n, stem + ".exr", stem + ".png", "diff_" + stem + ".png") if m in names}
+    return sorted(m for m in out if os.path.isfile(os.path.join(out_dir, m)))
+
+
 def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
     """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it."""
     here = os.path.realpath(scene_path)
@@ -195,10 +216,8 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
                 raise OptionError(f"sweep: {out_dir!r} holds a sweep of {held}, not of {here}; "
                                   "choose another folder or pass --fresh to replace it")
         if fresh:
-            for n in os.listdir(out_dir):
-                full = os.path.join(out_dir, n)
-                if os.path.isfile(full) and n.endswith((".exr", ".png", ".json", ".csv")):
-                    os.remove(full)
+            for n in _sweep_outputs(out_dir):
+                os.remove(os.path.join(out_dir, n))
     os.makedirs(out_dir, exist_ok=True)
     with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump({"scene": here}, fh)
