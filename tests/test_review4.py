@@ -221,3 +221,17 @@ def test_sweep_fresh_removes_the_sweeps_files_and_not_the_users(tmp_path):
     # the old sweep's images, records and difference images are gone; the new sweep's are there
     assert not any(n.startswith(("samples_per_voxel-", "diff_samples_per_voxel")) for n in left)
     assert {"order-pre.exr", "order-post.exr", "order-pre.json", "results.json", "sweep.json"} <= left
+
+
+def test_sweep_refuses_a_parameter_given_twice_or_a_repeated_value(tmp_path, capsys):
+    # Before: `--param spp=1,2 --param spp=3` failed with the one line "rcq: error: ('1', '3')" (a KeyError of
+    # the combinations), and `--param samples_per_voxel=1,1` rendered the same image twice under one name.
+    from rcq import cli
+
+    base = ["sweep", "iso", "-D", "res=8", "-q", "-o", str(tmp_path / "sw")]
+    assert cli.main(base + ["--param", "spp=1,2", "--param", "spp=3"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rcq: error: sweep: --param 'spp' given more than once") and err.count("\n") == 1
+    assert cli.main(base + ["--param", "samples_per_voxel=1,1"]) == 2
+    assert "--param 'samples_per_voxel' repeats 1" in capsys.readouterr().err
+    assert not (tmp_path / "sw").exists()  # refused before anything is written

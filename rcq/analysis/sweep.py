@@ -143,6 +143,15 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> Non
     """Load and check every combination (and the reference) without rendering: a bad name or value,
     a zero sample count or film size fails here, before any file is written."""
     _check_names(scene_path, [n for n, _ in params] + list(reference or {}))
+    names = [n for n, _ in params]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise OptionError(f"sweep: --param {', '.join(map(repr, twice))} given more than once; give each "
+                          "parameter once with all its values (name=v1,v2,...)")
+    for n, values in params:
+        repeated = sorted({str(v) for v in values if list(values).count(v) > 1})
+        if repeated:
+            raise OptionError(f"sweep: --param {n!r} repeats {', '.join(repeated)} (each value is one image)")
     if spp is not None and int(spp) <= 0:
         raise OptionError(f"spp must be a positive integer (got {spp})")
     names = [n for n, _ in params]
