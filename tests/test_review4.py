@@ -235,3 +235,32 @@ def test_sweep_refuses_a_parameter_given_twice_or_a_repeated_value(tmp_path, cap
     assert cli.main(base + ["--param", "samples_per_voxel=1,1"]) == 2
     assert "--param 'samples_per_voxel' repeats 1" in capsys.readouterr().err
     assert not (tmp_path / "sw").exists()  # refused before anything is written
+
+
+def test_a_mask_or_a_constant_scan_is_visible_with_the_data_relative_preset(tmp_path):
+    # Before: mr-generic's percentiles of a 0/1 mask's foreground (all 1) were nudged upwards to 1, 1+1e-6,
+    # 1+2e-6: the opacity ramp began above every voxel, so the mask rendered empty (mean opacity 0.000, the
+    # warning "no voxel falls where the transfer function has opacity"); a constant scan alike, silently.
+    from rcq.scan import prepare
+    from rcq.scan.presets import _percentiles
+
+    # the mask's foreground is one value: the points end on it, increasing, below it otherwise
+    v = _percentiles(np.array([0.0, 0.0, 1.0, 1.0]), [1, 50, 99.5])
+    assert v[-1] == 1.0 and v[0] < v[1] < v[2]
+    # data with spread and no ties: np.percentile's values of the voxels above the minimum, unchanged
+    d = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    assert np.allclose(_percentiles(d, [25, 50]), np.percentile(d[d > 1], [25, 50]))
+
+    z, y, x = np.mgrid[0:12, 0:12, 0:12]
+    mask = ((x - 6) ** 2 + (y - 6) ** 2 + (z - 6) ** 2 < 16).astype(np.uint8)  # (z, y, x)
+    np.save(tmp_path / "mask.npy", mask.transpose(2, 1, 0))
+    warned = []
+    p = prepare(str(tmp_path / "mask.npy"), warn=warned.append)
+    _, alpha = p.tf.eval_ref(np.array([0.0, 1.0]))
+    assert alpha[0] == 0 and alpha[1] > 0.5  # the outside empty, the mask's voxels opaque enough to see
+    assert not any("no voxel falls" in w for w in warned)
+    const = np.full((6, 6, 6), 7, np.int16)
+    np.save(tmp_path / "const.npy", const)
+    warned = []
+    prepare(str(tmp_path / "const.npy"), warn=warned.append)
+    assert any("every voxel holds the same value (7)" in w for w in warned)

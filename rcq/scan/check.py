@@ -71,6 +71,8 @@ def tf_warnings(data: np.ndarray, tf) -> list[str]:
     where = f"the data spans [{lo:g}, {hi:g}]; the TF's points span [{x0:g}, {x1:g}] and it has opacity " \
             f"{_opaque_span(tf)}"
     out = []
+    if lo == hi and np.any(alpha > 0):
+        out.append(f"every voxel holds the same value ({lo:g}): the image can show only the grid's box")
     if not np.any(alpha > 0):
         out.append(f"no voxel falls where the transfer function has opacity: the image will be empty ({where})")
     else:

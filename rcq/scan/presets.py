@@ -113,6 +113,16 @@ def _percentiles(data: np.ndarray, ps) -> np.ndarray:
             vals[i] = vals[i - 1]
         elif vals[i] <= vals[i - 1]:  # a step the kernel's float32 comparisons still see
             vals[i] = float(np.nextafter(np.float32(vals[i - 1] + 1e-6 * span), np.float32(np.inf)))
+    top = float(fg.max())
+    if vals[-1] > top:  # nudged above every voxel (few distinct values at the top: a mask, a constant volume):
+        # the points end at the data's largest value instead, nudged downwards, so the TF's last points (a
+        # ramp's top) fall on the data and not beyond it (where no voxel would ever take their opacity)
+        vals[-1] = top
+        for i in range(len(vals) - 2, -1, -1):
+            if ps[i] == ps[i + 1]:
+                vals[i] = vals[i + 1]
+            elif vals[i] >= vals[i + 1]:
+                vals[i] = float(np.nextafter(np.float32(vals[i + 1] - 1e-6 * span), np.float32(-np.inf)))
     return vals
 
 
