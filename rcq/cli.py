@@ -220,7 +220,13 @@ def cmd_render(args) -> int:
         io.write_image(out, img, alpha=args.alpha)  # by extension: .png, .jpg
         print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}")
         return 0
-    io.write_exr(out, img)
+    if img.shape[2] in (1, 3, 4):
+        io.write_exr(out, img)
+    else:  # an aov integrator's image: the EXR Mitsuba writes, the film's channels by their names
+        import numpy
+
+        bitmap = scene.sensors()[0].film().bitmap()
+        io.write_exr(out, numpy.array(bitmap), [bitmap.struct_()[i].name for i in range(bitmap.channel_count())])
     png = os.path.splitext(out)[0] + ".png"
     io.write_png(png, img)
     print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")

@@ -264,3 +264,55 @@ def test_a_mask_or_a_constant_scan_is_visible_with_the_data_relative_preset(tmp_
     warned = []
     prepare(str(tmp_path / "const.npy"), warn=warned.append)
     assert any("every voxel holds the same value (7)" in w for w in warned)
+
+
+AOV_XML = """<scene version="3.0.0">
+    <integrator type="aov">
+        <string name="aovs" value="dd.y:depth"/>
+        <integrator type="raycast" name="rc">
+            <boolean name="opacity_aov" value="true"/>
+            <string name="tf" value="linear"/> <string name="tf_points" value="0 0 0 0 0; 1 1 0.5 0.2 0.8"/>
+        </integrator>
+    </integrator>
+    <sensor type="perspective">
+        <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="6"/><integer name="height" value="5"/>
+            <string name="pixel_format" value="{fmt}"/></film>
+    </sensor>
+    <shape type="sphere"><bsdf type="null"/>
+        <medium type="homogeneous" name="interior"><float name="sigma_t" value="0.5"/>
+            <float name="albedo" value="0"/></medium></shape>
+</scene>"""
+
+
+@pytest.mark.parametrize("fmt", ["rgb", "luminance_alpha"])
+def test_rcq_render_writes_an_aov_integrators_channels_and_luminance_alpha_films(tmp_path, fmt):
+    # Before: the image rendered, then writing failed, "rcq: error: image must be (H, W), (H, W, 1|3|4) and
+    # non-empty (got (5, 6, 6))" for raycast nested in Mitsuba's aov integrator, "(got (5, 6, 2))" for an
+    # hdrfilm with pixel_format luminance_alpha: nothing written, exit 2. Mitsuba's own writer names each
+    # channel; the EXR now holds the film's channels by those names (its bitmap).
+    import OpenEXR
+
+    from rcq import cli
+
+    xml = tmp_path / "aov.xml"
+    body = AOV_XML.format(fmt=fmt)
+    if fmt != "rgb":  # no aov integrator: raycast alone on a Y, A film
+        body = body.replace('<integrator type="aov">\n        <string name="aovs" value="dd.y:depth"/>\n', "")
+        body = body.replace('<boolean name="opacity_aov" value="true"/>', "").replace(
+            "</integrator>\n    </integrator>", "</integrator>")
+    xml.write_text(body, encoding="utf-8")
+    out = tmp_path / "o.exr"
+    assert cli.main(["render", str(xml), "-o", str(out), "-q"]) == 0
+    with OpenEXR.File(str(out)) as f:
+        ch = {k: np.asarray(v.pixels) for k, v in f.channels().items()}
+    if fmt == "rgb":
+        assert {"RGB", "rc.opacity", "dd.y.T"} <= set(ch)
+        # the opacity AOV of the ball through the centre ray: 1 - exp(-0.5 * 2) at most
+        assert 0 < ch["rc.opacity"].max() <= 1 - math.exp(-1.0) + 1e-5
+        # the depth AOV is the sphere's: 3 from the camera to its surface at the centre, 0 where a pixel misses
+        # it (pixels that see both mix them under the default gaussian filter)
+        assert 2.5 < ch["dd.y.T"].max() < 3.5 and ch["dd.y.T"].min() >= 0
+    else:
+        assert set(ch) == {"Y", "A"} and ch["Y"].shape == (5, 6)
+    assert (tmp_path / "o.png").is_file()

@@ -38,21 +38,31 @@ def _as_image(img) -> np.ndarray:
     arr = np.asarray(img, dtype=np.float32)
     if arr.ndim == 2:
         arr = arr[..., None]
-    if arr.ndim != 3 or arr.shape[2] not in (1, 3, 4) or arr.shape[0] == 0 or arr.shape[1] == 0:
-        raise RcqError(f"image must be (H, W), (H, W, 1|3|4) and non-empty (got {arr.shape})")
+    if arr.ndim != 3 or arr.shape[2] == 0 or arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise RcqError(f"image must be (H, W) or (H, W, C) and non-empty (got {arr.shape})")
     return np.ascontiguousarray(arr)
 
 
-def write_exr(path: str, img) -> None:
-    """Write a float32 EXR (channels Y, RGB or RGBA), atomically."""
+def write_exr(path: str, img, names=None) -> None:
+    """Write a float32 EXR, atomically: channels Y, Y A (Mitsuba's ``luminance_alpha``), RGB or RGBA; any
+    other count (an ``aov`` integrator's image) by ``names``, one per channel (default R, G, B, C3, C4, ...)."""
     import OpenEXR
 
     arr = _as_image(img)
-    name = {1: "Y", 3: "RGB", 4: "RGBA"}[arr.shape[2]]
-    data = arr[..., 0] if name == "Y" else arr
+    c = arr.shape[2]
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    if c in (1, 3, 4):
+        name = {1: "Y", 3: "RGB", 4: "RGBA"}[c]
+        channels = {name: arr[..., 0] if name == "Y" else arr}
+    else:
+        labels = ["Y", "A"] if c == 2 else ["R", "G", "B"] + [f"C{i}" for i in range(3, c)]
+        if names is not None:
+            if len(names) != c or len(set(names)) != c:
+                raise RcqError(f"write_exr: {c} channels need {c} distinct names (got {list(names)})")
+            labels = list(names)
+        channels = {label: np.ascontiguousarray(arr[..., i]) for i, label in enumerate(labels)}
     with atomic_path(path, ".exr") as tmp:
-        with OpenEXR.File(header, {name: data}) as f:
+        with OpenEXR.File(header, channels) as f:
             f.write(tmp)
 
 
@@ -75,7 +85,8 @@ def read_exr(path: str) -> np.ndarray:
 
 def srgb8(img, exposure: float = 0.0) -> np.ndarray:
     """Linear radiance -> 8-bit sRGB (clipped), as uint8 (H, W, 3)."""
-    arr = _as_image(img)[..., :3] * (2.0**exposure)
+    arr = _as_image(img)
+    arr = (arr[..., :1] if arr.shape[2] < 3 else arr[..., :3]) * (2.0**exposure)  # Y (and A): grey
     if arr.shape[2] == 1:
         arr = np.repeat(arr, 3, axis=2)
     arr = np.nan_to_num(np.clip(arr, 0.0, 1.0))
@@ -112,7 +123,7 @@ def write_image(path: str, img, *, alpha: bool = False, exposure: float = 0.0) -
         return
     if alpha and ext != ".png":
         raise RcqError(f"output {path!r}: an alpha channel needs a .png (JPEG has none)")
-    rgb = arr[..., :3]
+    rgb = arr[..., :1] if arr.shape[2] < 3 else arr[..., :3]
     if alpha:
         if arr.shape[2] != 4:
             raise RcqError("an alpha channel needs the opacity AOV (a fourth channel) in the image")
