@@ -34,6 +34,10 @@ ALPHA_ENCODINGS = ("linear", "sqrt")
 DATA_FORMATS = ("float32", "float16", "uint8")
 TF_KINDS = ("none", "linear", "window", "levoy")
 
+#: Options of Mitsuba's path tracers (``path``, ``volpath``, ``prbvolpath``) that a scene switched from them to
+#: raycast still carries: refused like any unknown option, with a hint.
+PATH_TRACER_OPTIONS = ("max_depth", "rr_depth", "hide_emitters")
+
 #: The caches that depend on options (see :meth:`RaycastOptions.key`).
 CACHES = ("classified", "table", "skip")
 _TF = frozenset({"classified", "table", "skip"})
@@ -258,7 +262,11 @@ class RaycastOptions:
         """The options given by name (XML names), the rest at their defaults."""
         unknown = sorted(set(values) - set(BY_NAME))
         if unknown:
-            raise OptionError(f"raycast: unknown option(s) {', '.join(map(repr, unknown))}; "
+            tracer = [k for k in unknown if k in PATH_TRACER_OPTIONS]
+            hint = (f" ({', '.join(map(repr, tracer))}: a path tracer's option, as volpath's; raycast follows no "
+                    "paths (physical mode: absorption and single scattering): remove it from the raycast "
+                    "integrator)") if tracer else ""
+            raise OptionError(f"raycast: unknown option(s) {', '.join(map(repr, unknown))}{hint}; "
                               f"known: {', '.join(sorted(BY_NAME))}")
         given = {k: coerce(BY_NAME[k], v) for k, v in values.items()}
         full = {o.name: given.get(o.name, o.default) for o in OPTIONS}

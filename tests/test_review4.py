@@ -316,3 +316,22 @@ def test_rcq_render_writes_an_aov_integrators_channels_and_luminance_alpha_films
     else:
         assert set(ch) == {"Y", "A"} and ch["Y"].shape == (5, 6)
     assert (tmp_path / "o.png").is_file()
+
+
+def test_a_volpath_scene_switched_to_raycast_is_told_why_max_depth_is_refused():
+    # Before: a volpath scene's <integer name="max_depth" .../> (every volpath scene has one; the bundled
+    # scatter.xml too) switched to raycast gave only "raycast: unknown option(s) 'max_depth'; known: ..."
+    # (34 names), as if misspelt. Still refused (raycast has no depth to set), now saying why.
+    from rcq.errors import OptionError
+
+    base = {"type": "scene", "cam": {"type": "perspective", "film": _film(4)},
+            "ball": {"type": "sphere", "bsdf": {"type": "null"},
+                     "interior": {"type": "homogeneous", "sigma_t": 0.5, "albedo": 0.0}}}
+    with pytest.raises(Exception) as info:
+        mi.load_dict({**base, "integrator": {"type": "raycast", "max_depth": 2, "rr_depth": 5}})
+    inner = _cause(info.value)
+    text = str(info.value) if not isinstance(inner, OptionError) else str(inner)
+    assert "unknown option(s) 'max_depth', 'rr_depth' ('max_depth', 'rr_depth': a path tracer's option" in text
+    with pytest.raises(Exception) as info:  # a misspelling keeps the plain message
+        mi.load_dict({**base, "integrator": {"type": "raycast", "sampels": 2}})
+    assert "unknown option(s) 'sampels'; known:" in str(info.value)
