@@ -335,3 +335,43 @@ def test_a_volpath_scene_switched_to_raycast_is_told_why_max_depth_is_refused():
     with pytest.raises(Exception) as info:  # a misspelling keeps the plain message
         mi.load_dict({**base, "integrator": {"type": "raycast", "sampels": 2}})
     assert "unknown option(s) 'sampels'; known:" in str(info.value)
+
+
+def _grid_ball(scale, albedo, sun=False):
+    """A constant unit grid over [-1, 1]^3 in a ball of radius R, the camera at its centre inside it."""
+    scene = {"type": "scene", "integrator": {"type": "raycast"},
+             "cam": {"type": "perspective", "fov": 50, "film": _film(6), "near_clip": 1e-6,
+                     "medium": {"type": "ref", "id": "med"},
+                     "to_world": T().look_at(origin=[0, 0, 0], target=[0.2, 0.1, -1], up=[0, 1, 0])},
+             "med": {"type": "heterogeneous", "scale": scale, "albedo": albedo,
+                     "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(np.ones((4, 4, 4, 1), np.float32)),
+                                 "to_world": T().translate(-1).scale(2)}},
+             "ball": {"type": "sphere", "radius": R, "bsdf": {"type": "null"},
+                      "interior": {"type": "ref", "id": "med"}},
+             "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}}
+    if sun:
+        scene["sun"] = {"type": "directional", "direction": [0.3, -1.0, -0.2]}
+    return mi.load_dict(scene)
+
+
+def test_the_mediums_scale_and_albedo_changed_by_params_update_are_rendered():
+    # Before: params["...scale"] = 1.0; params.update() was ignored (the grid was keyed by its data alone): the
+    # absorb scene rendered 0.5925 before and after (volpath: 0.5923 -> 0.7385); the albedo alike (the old
+    # grid's albedo kept when new data came, and no new grid without new data).
+    # Every ray from the centre crosses R of sigma_t = scale * 1: T = exp(-scale R) exactly.
+    scene = _grid_ball(2.0, 0.0)
+    assert np.abs(np.array(mi.render(scene, spp=1)) - math.exp(-2.0 * R)).max() < 2e-5
+    params = mi.traverse(scene)
+    params["cam.medium.scale"] = 0.5  # the ref-ed medium, keyed by its first holder
+    params.update()
+    assert np.abs(np.array(mi.render(scene, spp=1)) - math.exp(-0.5 * R)).max() < 2e-5
+    # the albedo: 0 -> 0.6 under a sun adds its single scattering, as a scene loaded with 0.6 renders it
+    lit = _grid_ball(0.5, 0.0, sun=True)
+    dark = np.array(mi.render(lit, spp=1, seed=3))
+    params = mi.traverse(lit)
+    params["cam.medium.albedo.value.value"] = mi.Float(0.6)
+    params.update()
+    changed = np.array(mi.render(lit, spp=1, seed=3))
+    fresh = np.array(mi.render(_grid_ball(0.5, 0.6, sun=True), spp=1, seed=3))
+    assert np.abs(changed - dark).max() > 1e-2  # the scattered light shows
+    assert np.abs(changed - fresh).max() < 1e-5

@@ -256,8 +256,11 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     data = data[..., 0]
     _check_finite(data)
     old.lookup = old._rows = None  # free the old storage before the new one is made
+    albedo = old.albedo  # the medium's constant albedo read again, as the scale (params.update() of either)
+    if "albedo.value.value" in params:
+        albedo = float(np.array(params["albedo.value.value"]).ravel()[0])
     grid = Grid(data=data, to_local=old.to_local, scale=float(params["scale"]) if "scale" in params else 1.0,
-                albedo=old.albedo, shape_id=old.shape_id, wrap=old.wrap, filter=old.filter, shape=old.shape,
+                albedo=albedo, shape_id=old.shape_id, wrap=old.wrap, filter=old.filter, shape=old.shape,
                 shapes=[old.shape], medium=med, phase_g=old.phase_g, phase_name=old.phase_name, packed=old.packed)
     grid.signature, grid.checked_alone = old.signature, True
     del data
