@@ -431,9 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8 (see README)")
     r.add_argument("--alpha", action="store_true", help="PNG with an alpha channel from the volume's opacity")
     _add_scan_flags(r)
-    r.add_argument("--orbit", type=int, default=0, metavar="N",
+    r.add_argument("--orbit", type=_positive, default=0, metavar="N",
                    help="scan only: render N views around the volume into the -o movie (.mp4 or .gif)")
-    r.add_argument("--fps", type=int, default=24, help="frames per second of an --orbit movie (default 24)")
+    r.add_argument("--fps", type=_positive, default=24, help="frames per second of an --orbit movie (default 24)")
     _common(r)
     _cluster(r)
     r.set_defaults(func=cmd_render)

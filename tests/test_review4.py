@@ -375,3 +375,18 @@ def test_the_mediums_scale_and_albedo_changed_by_params_update_are_rendered():
     fresh = np.array(mi.render(_grid_ball(0.5, 0.6, sun=True), spp=1, seed=3))
     assert np.abs(changed - dark).max() > 1e-2  # the scattered light shows
     assert np.abs(changed - fresh).max() < 1e-5
+
+
+def test_orbit_zero_or_negative_is_refused_as_such(tmp_path, capsys):
+    # Before: `rcq render scan.npy -o t.gif --orbit 0` said "output 't.gif': the extension must be one of .exr,
+    # .png, .jpg, .jpeg" (0 views taken as no orbit), and --orbit -3 the same;
+    from rcq import cli
+
+    np.save(tmp_path / "s.npy", np.ones((4, 4, 4), np.float32))
+    for n in ("0", "-3"):
+        assert cli.main(["render", str(tmp_path / "s.npy"), "-o", str(tmp_path / "t.gif"), "--orbit", n]) == 2
+        assert "argument --orbit: must be a positive integer" in capsys.readouterr().err
+    # --fps 0 was passed on to the movie writer
+    assert cli.main(["render", str(tmp_path / "s.npy"), "-o", str(tmp_path / "t.gif"), "--orbit", "2",
+                     "--fps", "0"]) == 2
+    assert "argument --fps: must be a positive integer" in capsys.readouterr().err
