@@ -390,3 +390,21 @@ def test_orbit_zero_or_negative_is_refused_as_such(tmp_path, capsys):
     assert cli.main(["render", str(tmp_path / "s.npy"), "-o", str(tmp_path / "t.gif"), "--orbit", "2",
                      "--fps", "0"]) == 2
     assert "argument --fps: must be a positive integer" in capsys.readouterr().err
+
+
+def test_composite_refuses_empty_sequences_and_a_misshapen_background_by_name():
+    # Before: rcq.composite with background of shape (2,) raised NumPy's "operands could not be broadcast
+    # together with remapped shapes"; zero rays "zero-size array to reduction operation minimum which has no
+    # identity"; zero samples Dr.Jit's "dr.while_loop(): state variable 'A_flat' ... is uninitialized".
+    import rcq
+    from rcq.errors import OptionError
+
+    c, a = np.full((2, 5, 3), 0.5), np.full((2, 5), 0.2)
+    with pytest.raises(OptionError, match=r"'background' must be \(3,\) or \(rays, 3\) = \(2, 3\) \(got shape \(2,"):
+        rcq.composite(c, a, np.zeros(2))
+    for shape in ((0, 5), (2, 0)):
+        with pytest.raises(OptionError, match="'alphas' needs at least one ray and one sample"):
+            rcq.composite(np.zeros(shape + (3,)), np.zeros(shape), np.zeros(3))
+    # one ray of one sample still works: C = a c + (1 - a) bg, A = a
+    C, A = rcq.composite([[[1.0, 0.5, 0.0]]], [[0.25]], [0.0, 0.0, 1.0])
+    assert np.allclose(C, [[0.25, 0.125, 0.75]], atol=1e-7) and np.allclose(A, [0.25])

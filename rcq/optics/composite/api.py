@@ -28,6 +28,8 @@ def check_inputs(colors, alphas, background, compositing, accumulation_bits, rou
     a = np.asarray(alphas, dtype=np.float64)
     if a.ndim != 2:
         raise OptionError(f"composite: 'alphas' must be (rays, samples) (got shape {a.shape})")
+    if a.shape[0] == 0 or a.shape[1] == 0:  # (Dr.Jit's loop has no state to carry for zero lanes)
+        raise OptionError(f"composite: 'alphas' needs at least one ray and one sample (got shape {a.shape})")
     c = np.zeros(a.shape + (3,)) if colors is None else np.asarray(colors, dtype=np.float64)
     if c.shape != a.shape + (3,):
         raise OptionError(f"composite: 'colors' must be (rays, samples, 3) = {a.shape + (3,)} (got {c.shape})")
@@ -36,7 +38,12 @@ def check_inputs(colors, alphas, background, compositing, accumulation_bits, rou
             raise OptionError(f"composite: '{name}' must be finite and in [0, 1]")
     bg = None
     if background is not None:
-        bg = np.broadcast_to(np.asarray(background, dtype=np.float64), (a.shape[0], 3))
+        b = np.asarray(background, dtype=np.float64)
+        try:
+            bg = np.broadcast_to(b, (a.shape[0], 3))
+        except ValueError:
+            raise OptionError(f"composite: 'background' must be (3,) or (rays, 3) = {(a.shape[0], 3)} "
+                              f"(got shape {b.shape})") from None
         if not np.all(np.isfinite(bg)) or bg.min() < 0:
             raise OptionError("composite: 'background' must be finite and >= 0")
     return c, a, bg
