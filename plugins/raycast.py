@@ -103,6 +103,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         keys = list(traversed) if not keys else [k for k in keys if k in traversed]
         if keys:
             current = self.options.traversable()
+            gone = [k for k in keys if k not in current]
+            if gone:  # a SceneParameters taken before set_options changed the TF's kind
+                raise OptionError(f"raycast: {', '.join(map(repr, gone))} belong to options no longer in force "
+                                  f"(now traversed: {', '.join(sorted(current))}); call mi.traverse(scene) again")
             changed = {k: _from_mitsuba(traversed[k], current[k]) for k in keys}
             try:
                 self.renderer.options = self.options.with_traversed(changed)

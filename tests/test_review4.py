@@ -408,3 +408,25 @@ def test_composite_refuses_empty_sequences_and_a_misshapen_background_by_name():
     # one ray of one sample still works: C = a c + (1 - a) bg, A = a
     C, A = rcq.composite([[[1.0, 0.5, 0.0]]], [[0.25]], [0.0, 0.0, 1.0])
     assert np.allclose(C, [[0.25, 0.125, 0.75]], atol=1e-7) and np.allclose(A, [0.25])
+
+
+def test_updating_tf_arrays_after_the_tfs_kind_changed_names_the_stale_keys():
+    # Before: params taken with a linear TF, then set_options(tf="window"), then params[alpha] = ...;
+    # params.update() raised a bare "KeyError: 'tf_points_alpha'".
+    from rcq.errors import OptionError
+
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "raycast", "tf": "linear",
+                                                          "tf_points": "0 0 0 0 0; 1 1 1 1 0.5"},
+                          "cam": {"type": "perspective", "film": _film(4),
+                                  "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])},
+                          "ball": {"type": "sphere", "bsdf": {"type": "null"},
+                                   "interior": {"type": "homogeneous", "sigma_t": 0.5, "albedo": 0.0}}})
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("tf_points_alpha"))
+    scene.integrator().set_options(tf="window", tf_lo=0.2, tf_hi=0.6)
+    params[key] = mi.Float([0.0, 0.3])
+    with pytest.raises(OptionError, match=r"'tf_points_alpha' belong to options no longer in force .*tf_lo.*"
+                                          r"call mi.traverse\(scene\) again"):
+        params.update()
+    fresh = mi.traverse(scene)  # the window's values, traversable
+    assert any(k.endswith(".tf_lo") for k in fresh.keys())
