@@ -17,9 +17,24 @@ PLUGINS = {"raycast": ("raycast", "RaycastIntegrator"), "rcq_exact": ("exact", "
 _STATE = {"callback": False}
 
 
+def _refuse(name: str):
+    """A factory for a variant rcq cannot run in (``scalar_*``): the scene's load fails naming the variant,
+    not with Mitsuba's "Plugin ... not found"."""
+    def factory(props):
+        from rcq.errors import BackendError
+
+        raise BackendError(f"{name}: variant {mi.variant()!r} is not a JIT variant; rcq's ray caster is a Dr.Jit "
+                           "kernel and needs llvm_* or cuda_* (e.g. mi.set_variant('llvm_ad_rgb'))")
+    return factory
+
+
 def _register_current() -> None:
     variant = mi.variant()
-    if variant is None or not variant.startswith(("llvm_", "cuda_")):
+    if variant is None:
+        return
+    if not variant.startswith(("llvm_", "cuda_")):
+        for name in PLUGINS:
+            mi.register_integrator(name, _refuse(name))
         return
     for name, (module_name, class_name) in PLUGINS.items():
         module = importlib.import_module(f"{__name__}.{module_name}")

@@ -430,3 +430,18 @@ def test_updating_tf_arrays_after_the_tfs_kind_changed_names_the_stale_keys():
         params.update()
     fresh = mi.traverse(scene)  # the window's values, traversable
     assert any(k.endswith(".tf_lo") for k in fresh.keys())
+
+
+def test_a_scalar_variant_set_after_import_refuses_raycast_naming_the_variant():
+    # Before: mi.set_variant("scalar_rgb") after `import rcq`, then a scene with raycast: Mitsuba's
+    # "[PluginManager] Plugin "raycast" not found!", as if rcq were not installed (README: scalar_* is refused
+    # with a message).
+    import rcq
+
+    try:
+        mi.set_variant("scalar_rgb")
+        with pytest.raises(Exception, match=r"raycast: variant 'scalar_rgb' is not a JIT variant.*llvm_ad_rgb"):
+            mi.load_dict({"type": "scene", "integrator": {"type": "raycast"}})
+    finally:
+        rcq.set_variant("llvm_ad_rgb")
+    assert mi.load_dict({"type": "raycast"}) is not None  # registered again for the JIT variant
