@@ -445,3 +445,17 @@ def test_a_scalar_variant_set_after_import_refuses_raycast_naming_the_variant():
     finally:
         rcq.set_variant("llvm_ad_rgb")
     assert mi.load_dict({"type": "raycast"}) is not None  # registered again for the JIT variant
+
+
+def test_a_study_into_a_sweeps_folder_is_refused_before_it_overwrites_results_json(tmp_path, capsys):
+    # Before: `rcq study -o DIR` into a folder holding a sweep ran and wrote its own results.json over the
+    # sweep's table (the sweep refuses a study's folder, the study did not refuse a sweep's).
+    from rcq import cli
+
+    out = tmp_path / "sw"
+    assert cli.main(["sweep", "iso", "-D", "res=8", "-q", "-o", str(out), "--param", "samples_per_voxel=1"]) == 0
+    before = (out / "results.json").read_bytes()
+    assert cli.main(["study", "-o", str(out), "--quick", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "study: " in err and "holds sweep.json and results.json" in err and err.count("\n") == 1
+    assert (out / "results.json").read_bytes() == before and not (out / ".sections").exists()

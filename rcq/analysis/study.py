@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from rcq import scenes
-from rcq.errors import SceneError
+from rcq.errors import OptionError, SceneError
 from rcq.io import images as io
 from rcq.io.scene import load_scene, render
 
@@ -450,6 +450,17 @@ def _write_files(out_dir: str, files: dict) -> None:
             fh.write(data)
 
 
+def _claim_folder(out_dir: str, ckpt_dir: str) -> None:
+    """Refuse a folder that holds another tool's results: a sweep (its ``sweep.json``), or a
+    ``results.json`` without a study's checkpoints (the study would overwrite it)."""
+    if not os.path.isdir(out_dir) or os.path.isdir(ckpt_dir):
+        return
+    held = [n for n in ("sweep.json", "results.json") if os.path.isfile(os.path.join(out_dir, n))]
+    if held:
+        raise OptionError(f"study: {out_dir!r} holds {' and '.join(held)} of another run (a sweep's?), not a "
+                          "study's (no .sections/): the study would overwrite them; choose another folder")
+
+
 def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print,
               workers: int | None = None, scheduler: str | None = None) -> dict:
     """Run every section; a section finished before (its checkpoint in
@@ -464,8 +475,9 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     from rcq.analysis.provenance import differences
 
     distribute.check_flags(workers, scheduler)
-    study = Study(out_dir, quick, progress)
     ckpt_dir = os.path.join(out_dir, ".sections")
+    _claim_folder(out_dir, ckpt_dir)
+    study = Study(out_dir, quick, progress)
     if fresh and os.path.isdir(ckpt_dir):
         import shutil
 
