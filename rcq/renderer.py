@@ -366,6 +366,10 @@ class VolumeRenderer:
         environment = scene.environment() is not None and self.options.env_samples > 0
         if not scene_lights(scene) and not environment:
             return None
+        if g.albedo_rgb is not None:  # else the first channel would scatter as a grey albedo, silently
+            rgb = ", ".join(f"{v:.6g}" for v in g.albedo_rgb)
+            raise SceneError(f"single scattering takes a grey albedo; the medium of {g.shape_id or 'a shape'!r} "
+                             f"has the RGB albedo ({rgb}): give one value (e.g. their luminance)")
         if g.phase_g is None:
             raise SceneError(
                 f"single scattering knows the 'isotropic' and 'hg' phase functions, not {g.phase_name}"

@@ -459,3 +459,30 @@ def test_a_study_into_a_sweeps_folder_is_refused_before_it_overwrites_results_js
     err = capsys.readouterr().err
     assert "study: " in err and "holds sweep.json and results.json" in err and err.count("\n") == 1
     assert (out / "results.json").read_bytes() == before and not (out / ".sections").exists()
+
+
+def test_single_scattering_refuses_an_rgb_albedo_instead_of_scattering_its_first_channel_as_grey():
+    # Before: albedo rgb (0.9, 0.5, 0.1) under a sun scattered as a grey 0.9 (the first channel), silently:
+    # raycast [0.0378, 0.0378, 0.0378] against volpath (max_depth=2) [0.0388, 0.0216, 0.0043].
+    from rcq.errors import SceneError
+
+    def scene(albedo, sun=True):
+        d = {"type": "scene", "integrator": {"type": "raycast"},
+             "cam": {"type": "perspective", "film": _film(4),
+                     "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])},
+             "cube": {"type": "cube", "bsdf": {"type": "null"},
+                      "interior": {"type": "heterogeneous", "albedo": albedo,
+                                   "sigma_t": {"type": "gridvolume", "to_world": T().translate(-1).scale(2),
+                                               "data": mi.TensorXf(np.full((4, 4, 4, 1), 0.5, np.float32))}}}}
+        if sun:
+            d["sun"] = {"type": "directional", "direction": [0.3, -1.0, -0.2]}
+        return mi.load_dict(d)
+
+    with pytest.raises(Exception) as info:
+        mi.render(scene({"type": "rgb", "value": [0.9, 0.5, 0.1]}), spp=1)
+    inner = _cause(info.value)
+    assert isinstance(inner, SceneError) and "RGB albedo (0.9, 0.5, 0.1)" in str(inner)
+    # a grey rgb albedo, and an rgb albedo where nothing scatters (no light), still render
+    grey = np.array(mi.render(scene({"type": "rgb", "value": [0.6, 0.6, 0.6]}), spp=1))
+    assert np.allclose(grey, np.array(mi.render(scene(0.6), spp=1)), atol=1e-6) and grey.max() > 0
+    assert np.isfinite(np.array(mi.render(scene({"type": "rgb", "value": [0.9, 0.5, 0.1]}, sun=False), spp=1))).all()

@@ -33,6 +33,8 @@ class Grid:
     #: the medium's ``scale`` as the scene's ``mi.Float`` with its gradient, when one is asked of it (else None)
     scale_ad: object = field(default=None, repr=False)
     albedo: float | None = 0.0  # constant albedo, None if not constant
+    #: a constant albedo whose channels differ (an ``rgb`` albedo), else None: single scattering refuses it
+    albedo_rgb: tuple | None = None
     shape_id: str = ""
     #: what the lookup reads beyond the box: the gridvolume's wrap_mode, read from its lookups
     wrap: str = "clamp"
@@ -256,16 +258,26 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     data = data[..., 0]
     _check_finite(data)
     old.lookup = old._rows = None  # free the old storage before the new one is made
-    albedo = old.albedo  # the medium's constant albedo read again, as the scale (params.update() of either)
-    if "albedo.value.value" in params:
-        albedo = float(np.array(params["albedo.value.value"]).ravel()[0])
+    # the medium's constant albedo read again, as the scale (params.update() of either)
+    albedo, albedo_rgb = _albedo(params, old.albedo)
     grid = Grid(data=data, to_local=old.to_local, scale=float(params["scale"]) if "scale" in params else 1.0,
-                albedo=albedo, shape_id=old.shape_id, wrap=old.wrap, filter=old.filter, shape=old.shape,
-                shapes=[old.shape], medium=med, phase_g=old.phase_g, phase_name=old.phase_name, packed=old.packed)
+                albedo=albedo, albedo_rgb=albedo_rgb, shape_id=old.shape_id, wrap=old.wrap, filter=old.filter,
+                shape=old.shape, shapes=[old.shape], medium=med, phase_g=old.phase_g, phase_name=old.phase_name,
+                packed=old.packed)
     grid.signature, grid.checked_alone = old.signature, True
     del data
     grid.store(data_format)
     return grid
+
+
+def _albedo(params, default):
+    """The medium's constant albedo (its first channel; ``default`` when it is not constant) and, where its
+    channels differ (an ``rgb`` albedo), all of them (else None)."""
+    if "albedo.value.value" not in params:
+        return default, None
+    values = np.array(params["albedo.value.value"], dtype=np.float64).ravel()
+    rgb = tuple(float(v) for v in values) if values.size > 1 and np.ptp(values) > 0 else None
+    return float(values[0]), rgb
 
 
 def _check_finite(data: np.ndarray) -> None:
@@ -301,9 +313,7 @@ def _grid_of(shape, data_format: str) -> Grid:
         )
     data = data[..., 0]
     _check_finite(data)
-    albedo = None
-    if "albedo.value.value" in params:
-        albedo = float(np.array(params["albedo.value.value"]).ravel()[0])
+    albedo, albedo_rgb = _albedo(params, None)
     scale = float(params["scale"]) if "scale" in params else 1.0
     phase_name = med.phase_function().class_name()
     phase_g = None
@@ -316,6 +326,7 @@ def _grid_of(shape, data_format: str) -> Grid:
         to_local=to_local if homogeneous else grid_to_local(params, "sigma_t.data"),
         scale=scale,
         albedo=albedo,
+        albedo_rgb=albedo_rgb,
         shape_id=shape.id(),
         shape=shape,
         shapes=[shape],
