@@ -339,6 +339,12 @@ class VolumeRenderer:
                 "mode clamps extinction at 0 (as volpath's majorant-based tracking cannot use them either)",
                 stacklevel=3,
             )
+        if g.scale < 0.0 and float(g.data.max()) > 0.0:  # negative extinction wherever the data are positive
+            warnings.warn(
+                f"the medium's scale is negative ({g.scale:g}): its extinction scale * sigma_t is negative where "
+                "the data are positive, and physical mode clamps it at 0 there (the medium is transparent)",
+                stacklevel=3,
+            )
         if g.albedo is None:
             warnings.warn("the medium's albedo is not a constant; physical mode renders "
                           "absorption only (no scattering)", stacklevel=3)

@@ -486,3 +486,31 @@ def test_single_scattering_refuses_an_rgb_albedo_instead_of_scattering_its_first
     grey = np.array(mi.render(scene({"type": "rgb", "value": [0.6, 0.6, 0.6]}), spp=1))
     assert np.allclose(grey, np.array(mi.render(scene(0.6), spp=1)), atol=1e-6) and grey.max() > 0
     assert np.isfinite(np.array(mi.render(scene({"type": "rgb", "value": [0.9, 0.5, 0.1]}, sun=False), spp=1))).all()
+
+
+def _scaled_cube(scale):
+    return mi.load_dict({"type": "scene", "integrator": {"type": "raycast"},
+                         "cam": {"type": "perspective", "film": _film(4),
+                                 "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])},
+                         "sky": {"type": "constant"},
+                         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                  "interior": {"type": "heterogeneous", "scale": scale, "albedo": 0.0,
+                                               "sigma_t": {"type": "gridvolume", "to_world": T().translate(-1).scale(2),
+                                                           "data": mi.TensorXf(np.full((4, 4, 4, 1), 0.5,
+                                                                                       np.float32))}}}})
+
+
+def test_a_non_finite_scale_is_refused_by_name_and_a_negative_one_warns():
+    # Before: scale = nan or inf failed with "the grid as reconstructed disagrees with Mitsuba's own gridvolume:
+    # its lookups match none of the filters ..." (the placement blamed); scale = -2 rendered the sky straight
+    # through (extinction clamped at 0) without the warning negative data get.
+    from rcq.errors import SceneError
+
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(Exception) as info:
+            mi.render(_scaled_cube(bad), spp=1)
+        inner = _cause(info.value)
+        assert isinstance(inner, SceneError) and "the medium's 'scale' must be a finite number" in str(inner)
+    with pytest.warns(UserWarning, match=r"the medium's scale is negative \(-2\)"):
+        img = np.array(mi.render(_scaled_cube(-2.0), spp=1))
+    assert np.allclose(img, 1.0)  # clamped at 0: the unit sky, as the warning says

@@ -13,6 +13,7 @@ against Mitsuba's own evaluation at random points before it is used.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -260,7 +261,7 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     old.lookup = old._rows = None  # free the old storage before the new one is made
     # the medium's constant albedo read again, as the scale (params.update() of either)
     albedo, albedo_rgb = _albedo(params, old.albedo)
-    grid = Grid(data=data, to_local=old.to_local, scale=float(params["scale"]) if "scale" in params else 1.0,
+    grid = Grid(data=data, to_local=old.to_local, scale=_scale(params),
                 albedo=albedo, albedo_rgb=albedo_rgb, shape_id=old.shape_id, wrap=old.wrap, filter=old.filter,
                 shape=old.shape, shapes=[old.shape], medium=med, phase_g=old.phase_g, phase_name=old.phase_name,
                 packed=old.packed)
@@ -268,6 +269,14 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     del data
     grid.store(data_format)
     return grid
+
+
+def _scale(params) -> float:
+    """The medium's ``scale`` (1 without one), finite (else the lookups' check blames the grid's placement)."""
+    scale = float(params["scale"]) if "scale" in params else 1.0
+    if not math.isfinite(scale):
+        raise SceneError(f"the medium's 'scale' must be a finite number (got {scale})")
+    return scale
 
 
 def _albedo(params, default):
@@ -314,7 +323,7 @@ def _grid_of(shape, data_format: str) -> Grid:
     data = data[..., 0]
     _check_finite(data)
     albedo, albedo_rgb = _albedo(params, None)
-    scale = float(params["scale"]) if "scale" in params else 1.0
+    scale = _scale(params)
     phase_name = med.phase_function().class_name()
     phase_g = None
     if phase_name == "IsotropicPhaseFunction":
