@@ -348,7 +348,7 @@ class VolumeRenderer:
         if g.albedo is None:
             warnings.warn("the medium's albedo is not a constant; physical mode renders "
                           "absorption only (no scattering)", stacklevel=3)
-        elif g.albedo != 0.0 and not scene_lights(scene) and scene.environment() is None:
+        elif g.albedo != 0.0 and not scene_lights(scene, "scattering") and scene.environment() is None:
             warnings.warn(
                 f"albedo {g.albedo} but no emitter that physical mode scatters ('directional', 'point', "
                 "'constant', 'envmap'), so no scattered light is added",
@@ -370,7 +370,7 @@ class VolumeRenderer:
         if not self.options.physical or not g.albedo or g.albedo is None:
             return None
         environment = scene.environment() is not None and self.options.env_samples > 0
-        if not scene_lights(scene) and not environment:
+        if not scene_lights(scene, "scattering") and not environment:
             return None
         if g.albedo_rgb is not None:  # else the first channel would scatter as a grey albedo, silently
             rgb = ", ".join(f"{v:.6g}" for v in g.albedo_rgb)
@@ -407,7 +407,7 @@ class VolumeRenderer:
                 )
             return lights, view_direction(scene, self._sensor(scene))
         if any(self.scattering(scene, g) is not None for g in self._grids):
-            return scene_lights(scene), (0.0, 0.0, 1.0)
+            return scene_lights(scene, "scattering"), (0.0, 0.0, 1.0)
         return (), (0.0, 0.0, 1.0)
 
     def check(self, scene) -> None:

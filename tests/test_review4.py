@@ -514,3 +514,27 @@ def test_a_non_finite_scale_is_refused_by_name_and_a_negative_one_warns():
     with pytest.warns(UserWarning, match=r"the medium's scale is negative \(-2\)"):
         img = np.array(mi.render(_scaled_cube(-2.0), spp=1))
     assert np.allclose(img, 1.0)  # clamped at 0: the unit sky, as the warning says
+
+
+def test_an_area_light_with_single_scattering_is_refused_for_what_it_is():
+    # Before: physical mode (shading none) with albedo 0.8 and an area light said "shading knows 'directional'
+    # and 'point' emitters, not AreaLight; remove it or use shading='none'": shading was already 'none'.
+    from rcq.errors import SceneError
+
+    def scene(albedo):
+        return mi.load_dict({
+            "type": "scene", "integrator": {"type": "raycast"},
+            "cam": {"type": "perspective", "film": _film(4),
+                    "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])},
+            "lamp": {"type": "rectangle", "to_world": T().translate([0, 3, 0]).rotate([1, 0, 0], 90),
+                     "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 5.0}}},
+            "ball": {"type": "sphere", "bsdf": {"type": "null"},
+                     "interior": {"type": "homogeneous", "sigma_t": 0.5, "albedo": albedo}}})
+
+    with pytest.raises(Exception) as info:
+        mi.render(scene(0.8), spp=1)
+    inner = _cause(info.value)
+    assert isinstance(inner, SceneError) and str(inner).startswith("single scattering (physical mode, albedo > 0)")
+    assert "AreaLight" in str(inner) and "albedo 0" in str(inner) and "shading" not in str(inner)
+    # absorption only: the lamp is not needed and nothing is refused
+    assert np.isfinite(np.array(mi.render(scene(0.0), spp=1))).all()

@@ -16,11 +16,12 @@ def _rgb(value) -> tuple:
     return tuple(float(v) for v in arr[:3])
 
 
-def scene_lights(scene) -> list[Light]:
-    """Lights for Blinn-Phong shading; environment emitters are not lights here.
+def scene_lights(scene, purpose: str = "shading") -> list[Light]:
+    """Lights for Blinn-Phong shading (or, ``purpose="scattering"``, physical mode's single scattering);
+    environment emitters are not lights here.
 
-    Raises SceneError for other delta emitters (e.g. ``spot``), which the
-    shading model does not know.
+    Raises SceneError for other emitters (``spot``, ``area``, ...), which neither knows; the message says
+    what to change for ``purpose``.
     """
     env = scene.environment()
     lights = []
@@ -40,6 +41,11 @@ def scene_lights(scene) -> list[Light]:
         elif name in ("ConstantBackgroundEmitter", "EnvironmentMapEmitter"):
             continue
         else:
+            if purpose == "scattering":
+                raise SceneError(
+                    f"single scattering (physical mode, albedo > 0) knows 'directional' and 'point' emitters "
+                    f"and the environment, not {name}; remove it or give the medium albedo 0 (absorption only)"
+                )
             raise SceneError(
                 f"shading knows 'directional' and 'point' emitters, not {name}; "
                 "remove it or use shading='none'"
