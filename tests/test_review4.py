@@ -538,3 +538,45 @@ def test_an_area_light_with_single_scattering_is_refused_for_what_it_is():
     assert "AreaLight" in str(inner) and "albedo 0" in str(inner) and "shading" not in str(inner)
     # absorption only: the lamp is not needed and nothing is refused
     assert np.isfinite(np.array(mi.render(scene(0.0), spp=1))).all()
+
+
+def test_the_gradient_of_a_render_from_inside_by_the_second_sensor_is_the_inside_images():
+    # Before: the adjoint traced from scene.sensors()[0]'s medium too (the camera outside): the image from
+    # inside the ball was the sky alone and the gradient 0 (sum |g| 0 against 60.8 here).
+    # Central differences of the same function (seed = the gradient pass's seed_grad): the image is linear
+    # in exp(-tau), smooth in each voxel; h = 1e-3 gives a truncation far below the 1e-3 relative tolerance.
+    import drjit as dr
+
+    def scene(data):
+        out = {"type": "perspective", "film": _film(6),
+               "to_world": T().look_at(origin=[0, 0, 6], target=[0, 0, 12], up=[0, 1, 0])}
+        inside = {"type": "perspective", "fov": 50, "film": _film(6), "near_clip": 1e-6,
+                  "medium": {"type": "ref", "id": "med"},
+                  "to_world": T().look_at(origin=[0, 0, 0], target=[0.2, 0.1, -1], up=[0, 1, 0])}
+        return mi.load_dict({
+            "type": "scene", "integrator": {"type": "raycast"}, "s0": out, "s1": inside,
+            "med": {"type": "heterogeneous", "albedo": 0.0,
+                    "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data),
+                                "to_world": T().translate(-1).scale(2)}},
+            "ball": {"type": "sphere", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "med"}},
+            "sky": {"type": "constant"}})
+
+    z, y, x = np.mgrid[0:6, 0:6, 0:6] / 5
+    data = (0.5 + 0.3 * np.sin(3 * x) * np.cos(2 * y + z)).astype(np.float32)[..., None]
+    s = scene(data)
+    params = mi.traverse(s)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    dr.enable_grad(params[key])
+    params.update()
+    dr.backward(dr.sum(mi.render(s, params=params, sensor=1, spp=1, seed=1, seed_grad=7)))
+    g = np.array(dr.grad(params[key])).ravel()
+    assert np.abs(g).sum() > 10.0
+    i, h = int(np.argmax(np.abs(g))), 1e-3
+
+    def image_sum(dv):
+        d = data.copy()
+        d.ravel()[i] += dv
+        return float(np.sum(np.array(mi.render(scene(d), sensor=1, spp=1, seed=7), dtype=np.float64)))
+
+    fd = (image_sum(h) - image_sum(-h)) / (2 * h)
+    assert abs(g[i] - fd) < 1e-3 * abs(fd)
