@@ -580,3 +580,23 @@ def test_the_gradient_of_a_render_from_inside_by_the_second_sensor_is_the_inside
 
     fd = (image_sum(h) - image_sum(-h)) / (2 * h)
     assert abs(g[i] - fd) < 1e-3 * abs(fd)
+
+
+def test_a_sweep_of_the_film_size_renders_and_a_reference_of_another_size_is_refused_first(tmp_path, capsys):
+    # Before: `rcq sweep iso --param res=8,16` rendered both images, then failed with NumPy's "operands could not
+    # be broadcast together with shapes (16,16,3) (8,8,3)" (no table, no contact sheet); a --reference at
+    # another res failed the same way after rendering it.
+    import json
+
+    from rcq import cli
+
+    out = tmp_path / "sw"
+    assert cli.main(["sweep", "iso", "--param", "res=8,16", "-q", "-o", str(out)]) == 0
+    records = json.loads((out / "results.json").read_text(encoding="utf-8"))["records"]
+    assert [r.get("diff") for r in records] == [None, "image sizes differ (16x16 against 8x8)"]
+    assert (out / "contact_sheet.png").is_file() and not (out / "diff_res-16.png").exists()
+    ref = tmp_path / "ref"
+    assert cli.main(["sweep", "iso", "-D", "res=8", "--param", "samples_per_voxel=1,2", "--reference", "res=16",
+                     "-q", "-o", str(ref)]) == 2
+    err = capsys.readouterr().err
+    assert "sweep: the reference renders at 16x16 pixels, the sweep at 8x8" in err and not ref.exists()

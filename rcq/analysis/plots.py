@@ -84,8 +84,10 @@ def contact_sheet(result, images: dict, path: str) -> None:
                 label += "\n" + ", ".join(f"{n}={v}" for (n, _), v in zip(others, rest, strict=True))
             ax.set_title(_wrap(f"{label}\n{rec['seconds']:.3f} s", 26), fontsize=8)
             dax = axes[2 * ri + 1, ci]
-            if ci > 0:
-                prev = (first_vals[ci - 1],) + tuple(rest)
+            prev = (first_vals[ci - 1],) + tuple(rest) if ci > 0 else None
+            if prev is not None and images[values].shape != images[prev].shape:  # a swept film size
+                dax.set_title(f"vs {first_vals[ci - 1]}: other size", fontsize=8)
+            elif prev is not None:
                 d = np.abs(images[values][..., :3].astype(np.float64) - images[prev][..., :3])
                 im = dax.imshow(d.max(axis=-1) * 255, cmap="magma", vmin=0, vmax=8)
                 cb = fig.colorbar(im, ax=dax, fraction=0.046, pad=0.03)

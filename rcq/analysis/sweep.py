@@ -158,21 +158,29 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> Non
     configs = [dict(zip(names, values, strict=True)) for values in itertools.product(*(v for _, v in params))]
     if reference:
         configs.append(dict(reference))
-    seen = []  # (defines, renderer or None) of each distinct scene
+    seen = []  # (defines, renderer or None, film size) of each distinct scene
+    sizes = []  # the film size of each config (the reference's last)
     for config in configs:
         scene_defs, opts = _split(config, defines)
-        renderer = next((r for d, r in seen if d == scene_defs), False)
+        renderer, size = next(((r, z) for d, r, z in seen if d == scene_defs), (False, None))
         if renderer is False:
             scene = load_scene_with(scene_path, scene_defs)
             check_scene(scene, spp)
             renderer = getattr(scene.integrator(), "renderer", None)
-            seen.append((scene_defs, renderer))
+            size = tuple(int(v) for v in scene.sensors()[0].film().crop_size()) if scene.sensors() else None
+            seen.append((scene_defs, renderer, size))
             del scene
+        sizes.append(size)
         if opts:
             if renderer is None:
                 raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator "
                                   "is not raycast")
             renderer.options.with_(**opts)
+    if reference and len(set(sizes[:-1] + sizes[-1:])) > 1:
+        other = sorted({z for z in sizes[:-1] if z != sizes[-1]})
+        raise OptionError(f"sweep: the reference renders at {sizes[-1][0]}x{sizes[-1][1]} pixels, the sweep at "
+                          f"{', '.join(f'{w}x{h}' for w, h in other)}: errors against a reference need the same "
+                          "film size (give the reference the sweep's size, or sweep the size without a reference)")
 
 
 def _render_twice(scene, spp, seed: int):
@@ -344,8 +352,12 @@ def _add_differences(result: SweepResult, images: dict, combos, out_dir: str) ->
         record["diff_to"] = None
         if prev is None:
             continue
-        d = np.abs(images[values][..., :3].astype(np.float64) - images[prev][..., :3])
         record["diff_to"] = config_name(dict(zip([n for n, _ in result.params], prev, strict=True)))
+        if images[values].shape != images[prev].shape:  # a swept film size: no pixel-wise difference
+            record["diff"] = f"image sizes differ ({images[values].shape[1]}x{images[values].shape[0]} " \
+                             f"against {images[prev].shape[1]}x{images[prev].shape[0]})"
+            continue
+        d = np.abs(images[values][..., :3].astype(np.float64) - images[prev][..., :3])
         record["max_abs_diff"] = float(d.max())
         record["mean_abs_diff"] = float(d.mean())
         record["pixels_over_1_255"] = int(np.sum(d.max(axis=-1) > 1 / 255))
