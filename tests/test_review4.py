@@ -600,3 +600,19 @@ def test_a_sweep_of_the_film_size_renders_and_a_reference_of_another_size_is_ref
                      "-q", "-o", str(ref)]) == 2
     err = capsys.readouterr().err
     assert "sweep: the reference renders at 16x16 pixels, the sweep at 8x8" in err and not ref.exists()
+
+
+@pytest.mark.parametrize("pose", [{"origin": [0, 0, 0], "target": [0, 0, 0], "up": [0, 1, 0]},
+                                  {"origin": [0, 0, 4], "target": [0, 0, 0], "up": [0, 0, 1]},
+                                  {"origin": [0, 0, 4], "target": [0, 0, "x"]}])
+def test_fit_refuses_a_degenerate_pose(pose):
+    # Before: origin == target (or up along the view) made look_at a NaN camera: the fit ran on black images,
+    # "loss 1.57e-09 -> 1.57e-09, PSNR 80.1 dB", exit 0; a non-number coordinate gave nanobind's TypeError
+    # "look_at(): incompatible function arguments".
+    from rcq.analysis.fit import sensors_from_poses
+    from rcq.errors import OptionError
+
+    like = mi.load_dict({"type": "perspective", "film": _film(4)})
+    with pytest.raises(OptionError, match="fit: pose 1: "):
+        sensors_from_poses([pose], like)
+    assert len(sensors_from_poses([{"origin": [0, 0, 4], "target": [0, 0, 0], "up": [0, 1, 0]}], like)) == 1

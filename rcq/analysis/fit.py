@@ -130,9 +130,20 @@ def sensors_from_poses(poses, like) -> list:
             origin, target = pose["origin"], pose["target"]
         except (KeyError, TypeError):
             raise OptionError(f"fit: pose {i + 1} needs 'origin' and 'target' (and optionally 'up', 'fov')") from None
+        up = pose.get("up", [0, 0, 1])
+        try:
+            o, t, u = (np.asarray(v, dtype=np.float64).reshape(3) for v in (origin, target, up))
+        except (TypeError, ValueError):
+            raise OptionError(f"fit: pose {i + 1}: 'origin', 'target' and 'up' must be three numbers each") from None
+        d = t - o
+        # look_at with origin == target, or up along the view, is a degenerate (NaN) camera: a black image
+        if not (np.all(np.isfinite(np.concatenate([o, t, u]))) and np.linalg.norm(d) > 0
+                and np.linalg.norm(np.cross(d, u)) > 1e-6 * np.linalg.norm(d) * np.linalg.norm(u)):
+            raise OptionError(f"fit: pose {i + 1}: 'target' must differ from 'origin' and 'up' must not be along the "
+                              f"view (got origin {o.tolist()}, target {t.tolist()}, up {u.tolist()})")
         out.append(mi.load_dict({
             "type": "perspective", "fov": float(pose.get("fov", 30.0)),
-            "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=pose.get("up", [0, 0, 1])),
+            "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=up),
             "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
             "sampler": {"type": "independent", "sample_count": 1},
         }))
