@@ -227,6 +227,8 @@ def coerce(opt: Option, value):
             raise _fail(name, "one or three finite numbers", value)
         return tuple(rgb)
     # float, integer
+    if isinstance(value, (bool, np.bool_)):  # a bool is an int to Python: <boolean ... value="true"/> would be 1
+        raise _fail(name, "an integer" if opt.type == "integer" else "a number", value)
     try:
         x = float(value)
     except (TypeError, ValueError):

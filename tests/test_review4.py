@@ -616,3 +616,17 @@ def test_fit_refuses_a_degenerate_pose(pose):
     with pytest.raises(OptionError, match="fit: pose 1: "):
         sensors_from_poses([pose], like)
     assert len(sensors_from_poses([{"origin": [0, 0, 4], "target": [0, 0, 0], "up": [0, 1, 0]}], like)) == 1
+
+
+def test_a_boolean_for_a_numeric_option_is_refused():
+    # Before: <boolean name="samples_per_voxel" value="true"/> was taken as 1.0 samples per voxel (a Python bool
+    # is an int), silently; likewise set_options(skip_gaps=True) as 1.
+    from rcq.errors import OptionError
+    from rcq.options import RaycastOptions
+
+    with pytest.raises(Exception, match=r"raycast: 'samples_per_voxel' must be a number \(got True\)"):
+        mi.load_string('<scene version="3.0.0"><integrator type="raycast">'
+                       '<boolean name="samples_per_voxel" value="true"/></integrator></scene>')
+    with pytest.raises(OptionError, match=r"'skip_gaps' must be an integer \(got True\)"):
+        RaycastOptions(skip_gaps=True)
+    assert RaycastOptions(samples_per_voxel=4).samples_per_voxel == 4.0  # an integer for a float: fine
