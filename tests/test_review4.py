@@ -485,7 +485,9 @@ def test_single_scattering_refuses_an_rgb_albedo_instead_of_scattering_its_first
     # a grey rgb albedo, and an rgb albedo where nothing scatters (no light), still render
     grey = np.array(mi.render(scene({"type": "rgb", "value": [0.6, 0.6, 0.6]}), spp=1))
     assert np.allclose(grey, np.array(mi.render(scene(0.6), spp=1)), atol=1e-6) and grey.max() > 0
-    assert np.isfinite(np.array(mi.render(scene({"type": "rgb", "value": [0.9, 0.5, 0.1]}, sun=False), spp=1))).all()
+    with pytest.warns(UserWarning, match="no emitter that physical mode scatters"):
+        lone = np.array(mi.render(scene({"type": "rgb", "value": [0.9, 0.5, 0.1]}, sun=False), spp=1))
+    assert np.isfinite(lone).all()
 
 
 def _scaled_cube(scale):
