@@ -103,6 +103,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         keys = list(traversed) if not keys else [k for k in keys if k in traversed]
         if keys:
             current = self.options.traversable()
+            gone = [k for k in keys if k not in current]
+            if gone:  # a SceneParameters taken before set_options changed the TF's kind
+                raise OptionError(f"raycast: {', '.join(map(repr, gone))} belong to options no longer in force "
+                                  f"(now traversed: {', '.join(sorted(current))}); call mi.traverse(scene) again")
             changed = {k: _from_mitsuba(traversed[k], current[k]) for k in keys}
             try:
                 self.renderer.options = self.options.with_traversed(changed)
@@ -116,6 +120,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         """The film prepared, a seeded sampler and the camera rays, as Mitsuba's AD integrators make them."""
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
+        self.renderer.sensor = sensor
         base = mi.ad.integrators.common.ADIntegrator
         sampler, spp = base.prepare(self, sensor, seed, spp, self.aov_names())
         ray, weight, pos = base.sample_rays(self, scene, sensor, sampler)
@@ -192,7 +197,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     _drop_rest = False
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        L, aovs = self.renderer.sample(scene, ray, active, sampler)
+        # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium)
+        self.renderer.sensor = None
+        L, aovs = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium)
         return L, mi.Bool(active), aovs
 
     def aov_names(self):

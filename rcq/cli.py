@@ -54,6 +54,9 @@ def _friendly(exc: BaseException) -> str:
         visited.add(id(seen))
         seen = seen.__cause__ or seen.__context__
     text = str(exc)
+    inner = exc.__cause__ or exc.__context__
+    if "(see above)" in text and inner is not None:  # Dr.Jit's wrapper (mi.render's custom op): say its cause
+        return _friendly(inner)
     for marker in ("OptionError: ", "SceneError: ", "BackendError: ", "RcqError: "):
         if marker in text:
             return text.rsplit(marker, 1)[1].strip().splitlines()[0]
@@ -217,7 +220,13 @@ def cmd_render(args) -> int:
         io.write_image(out, img, alpha=args.alpha)  # by extension: .png, .jpg
         print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}")
         return 0
-    io.write_exr(out, img)
+    if img.shape[2] in (1, 3, 4):
+        io.write_exr(out, img)
+    else:  # an aov integrator's image: the EXR Mitsuba writes, the film's channels by their names
+        import numpy
+
+        bitmap = scene.sensors()[0].film().bitmap()
+        io.write_exr(out, numpy.array(bitmap), [bitmap.struct_()[i].name for i in range(bitmap.channel_count())])
     png = os.path.splitext(out)[0] + ".png"
     io.write_png(png, img)
     print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")
@@ -422,9 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8 (see README)")
     r.add_argument("--alpha", action="store_true", help="PNG with an alpha channel from the volume's opacity")
     _add_scan_flags(r)
-    r.add_argument("--orbit", type=int, default=0, metavar="N",
+    r.add_argument("--orbit", type=_positive, default=0, metavar="N",
                    help="scan only: render N views around the volume into the -o movie (.mp4 or .gif)")
-    r.add_argument("--fps", type=int, default=24, help="frames per second of an --orbit movie (default 24)")
+    r.add_argument("--fps", type=_positive, default=24, help="frames per second of an --orbit movie (default 24)")
     _common(r)
     _cluster(r)
     r.set_defaults(func=cmd_render)

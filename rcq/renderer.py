@@ -57,8 +57,19 @@ from rcq.volume.lookup import PAD, DataLookup, fold_padding
 from rcq.volume.preintegrate import make_table
 
 
+def _rgb_only() -> None:
+    """rcq's colours (a TF's, single scattering's, a back-to-front background) are RGB: in a spectral
+    variant (wavelengths sampled per ray) they have no meaning, and Mitsuba's ``mi.Spectrum`` refuses them."""
+    if mi.is_spectral:
+        raise OptionError(
+            f"raycast: variant {mi.variant()!r} is spectral: a transfer function's colours, single scattering "
+            "and back-to-front compositing work in RGB; use an *_rgb or *_mono variant (e.g. llvm_ad_rgb). "
+            "Physical mode without scattering (albedo 0) renders in spectral variants")
+
+
 def _to_color(spec):
     """The variant's spectrum -> ``mi.Color3f`` (mono: grey)."""
+    _rgb_only()
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
         v = spec[0] if dr.size_v(spec) != 1 else spec
         return mi.Color3f(v, v, v)
@@ -67,9 +78,14 @@ def _to_color(spec):
 
 def _to_spectrum(color):
     """``mi.Color3f`` -> the variant's spectrum type (RGB or mono)."""
+    _rgb_only()
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
         return mi.Spectrum(mi.luminance(color))
     return mi.Spectrum(color)
+
+
+#: ``camera_medium`` not given: the medium of the sensor being rendered (:attr:`VolumeRenderer.sensor`)
+_SENSORS = object()
 
 
 class _Given:
@@ -247,6 +263,17 @@ class VolumeRenderer:
         self.gradient_arrays: dict = {}
         #: (grid key, the padded voxels' values): :meth:`_padded_values`
         self._voxel_values = None
+        #: the sensor whose rays are traced (the plugin sets it for gradients, from ``mi.render(scene,
+        #: sensor=...)``): its ``medium`` says whether the camera starts inside a volume (unless ``sample``
+        #: is given the camera's medium, as Mitsuba's render gives it), its direction shades
+        #: ``order="pre"``; None: the scene's first sensor
+        self.sensor = None
+
+    def _sensor(self, scene):
+        """The sensor being rendered (:attr:`sensor`), else the scene's first (None without sensors)."""
+        if self.sensor is not None:
+            return self.sensor
+        return scene.sensors()[0] if scene.sensors() else None
 
     def set_options(self, **changes) -> None:
         """Change options by their XML names (validated as XML is)."""
@@ -262,8 +289,13 @@ class VolumeRenderer:
         media = [mi.traverse(shape.interior_medium()) for shape in volume_shapes(scene)]
         tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value") if k in p]
         # a new data array has a new JIT index; a homogeneous sigma_t (one value) is keyed by its value
+        # the media's scale and constant albedo too: params.update() of either changes the image (a Python
+        # float, a one-value array: read as values)
+        constants = tuple((float(p["scale"]) if "scale" in p else 1.0,
+                           tuple(np.array(p["albedo.value.value"], dtype=np.float64).ravel().tolist())
+                           if "albedo.value.value" in p else None) for p in media)
         key = (id(scene), tuple(float(t[0]) if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
-                                else t.array.index for t in tensors))
+                                else t.array.index for t in tensors), constants)
         if self._grid is None or key != self._grid_key:
             # the same scene with new data: its gridvolumes' placements are kept (rcq.volume.grid._rebound)
             previous = self._grids if self._grid_key is not None and key[0] == self._grid_key[0] else None
@@ -311,10 +343,16 @@ class VolumeRenderer:
                 "mode clamps extinction at 0 (as volpath's majorant-based tracking cannot use them either)",
                 stacklevel=3,
             )
+        if g.scale < 0.0 and float(g.data.max()) > 0.0:  # negative extinction wherever the data are positive
+            warnings.warn(
+                f"the medium's scale is negative ({g.scale:g}): its extinction scale * sigma_t is negative where "
+                "the data are positive, and physical mode clamps it at 0 there (the medium is transparent)",
+                stacklevel=3,
+            )
         if g.albedo is None:
             warnings.warn("the medium's albedo is not a constant; physical mode renders "
                           "absorption only (no scattering)", stacklevel=3)
-        elif g.albedo != 0.0 and not scene_lights(scene) and scene.environment() is None:
+        elif g.albedo != 0.0 and not scene_lights(scene, "scattering") and scene.environment() is None:
             warnings.warn(
                 f"albedo {g.albedo} but no emitter that physical mode scatters ('directional', 'point', "
                 "'constant', 'envmap'), so no scattered light is added",
@@ -336,8 +374,12 @@ class VolumeRenderer:
         if not self.options.physical or not g.albedo or g.albedo is None:
             return None
         environment = scene.environment() is not None and self.options.env_samples > 0
-        if not scene_lights(scene) and not environment:
+        if not scene_lights(scene, "scattering") and not environment:
             return None
+        if g.albedo_rgb is not None:  # else the first channel would scatter as a grey albedo, silently
+            rgb = ", ".join(f"{v:.6g}" for v in g.albedo_rgb)
+            raise SceneError(f"single scattering takes a grey albedo; the medium of {g.shape_id or 'a shape'!r} "
+                             f"has the RGB albedo ({rgb}): give one value (e.g. their luminance)")
         if g.phase_g is None:
             raise SceneError(
                 f"single scattering knows the 'isotropic' and 'hg' phase functions, not {g.phase_name}"
@@ -367,9 +409,9 @@ class VolumeRenderer:
                     f"shading={self.options.shading!r} needs a 'directional' or 'point' "
                     "emitter in the scene (the environment does not light the shading model)"
                 )
-            return lights, view_direction(scene)
+            return lights, view_direction(scene, self._sensor(scene))
         if any(self.scattering(scene, g) is not None for g in self._grids):
-            return scene_lights(scene), (0.0, 0.0, 1.0)
+            return scene_lights(scene, "scattering"), (0.0, 0.0, 1.0)
         return (), (0.0, 0.0, 1.0)
 
     def check(self, scene) -> None:
@@ -539,13 +581,16 @@ class VolumeRenderer:
         si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.d))
         si.wi = -ray.d
         si.t = dr.inf
+        si.wavelengths = ray.wavelengths  # spectral variants: the ray's (else the sky evaluates to 0)
         return env.eval(si, active)
 
-    def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None):
+    def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None,
+              camera_medium=_SENSORS):
         """``(C, T, L_env, steps)`` of camera rays: the march and the environment seen through it.
 
         ``plan``: the march's pieces (default :meth:`plan`; :meth:`gradient_plan`
-        for gradients); ``replay``, ``keep``: see :func:`rcq.march.march.march`.
+        for gradients); ``replay``, ``keep``: see :func:`rcq.march.march.march`; ``camera_medium``: the
+        medium the camera rays start in (None: none; default: :attr:`sensor`'s, as volpath starts there).
         Several volumes (one plan each) take :func:`rcq.march.march.march_volumes`."""
         plans = self.plans(scene) if plan is None else [plan]
         if len(plans) == 1:
@@ -568,7 +613,10 @@ class VolumeRenderer:
         intervals = None
         sensor_medium = None
         if not self._box_path:
-            sensor_medium = scene.sensors()[0].get_medium() if scene.sensors() else None
+            sensor_medium = camera_medium
+            if sensor_medium is _SENSORS:  # volpath starts in the rendered sensor's medium
+                sensor = self._sensor(scene)
+                sensor_medium = sensor.get_medium() if sensor is not None else None
         if len(plans) > 1 or len(plan.grid.shapes) > 1:
             # several volumes, or one medium in several shapes: pieces by volpath's rule (rcq.march.extent)
             media = [p.grid.medium for p in plans]
@@ -794,8 +842,8 @@ class VolumeRenderer:
     #: fold alone takes 16 ms against the gather adjoint's 39 ms
     explicit_fold = False
 
-    def sample(self, scene, ray, active=True, sampler=None, plan=None):
-        C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan)
+    def sample(self, scene, ray, active=True, sampler=None, plan=None, camera_medium=_SENSORS):
+        C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium)
         back_to_front = self.options.compositing == "back_to_front"
         if self.count_samples:
             self.last_steps = steps

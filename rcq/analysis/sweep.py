@@ -143,27 +143,44 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> Non
     """Load and check every combination (and the reference) without rendering: a bad name or value,
     a zero sample count or film size fails here, before any file is written."""
     _check_names(scene_path, [n for n, _ in params] + list(reference or {}))
+    names = [n for n, _ in params]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise OptionError(f"sweep: --param {', '.join(map(repr, twice))} given more than once; give each "
+                          "parameter once with all its values (name=v1,v2,...)")
+    for n, values in params:
+        repeated = sorted({str(v) for v in values if list(values).count(v) > 1})
+        if repeated:
+            raise OptionError(f"sweep: --param {n!r} repeats {', '.join(repeated)} (each value is one image)")
     if spp is not None and int(spp) <= 0:
         raise OptionError(f"spp must be a positive integer (got {spp})")
     names = [n for n, _ in params]
     configs = [dict(zip(names, values, strict=True)) for values in itertools.product(*(v for _, v in params))]
     if reference:
         configs.append(dict(reference))
-    seen = []  # (defines, renderer or None) of each distinct scene
+    seen = []  # (defines, renderer or None, film size) of each distinct scene
+    sizes = []  # the film size of each config (the reference's last)
     for config in configs:
         scene_defs, opts = _split(config, defines)
-        renderer = next((r for d, r in seen if d == scene_defs), False)
+        renderer, size = next(((r, z) for d, r, z in seen if d == scene_defs), (False, None))
         if renderer is False:
             scene = load_scene_with(scene_path, scene_defs)
             check_scene(scene, spp)
             renderer = getattr(scene.integrator(), "renderer", None)
-            seen.append((scene_defs, renderer))
+            size = tuple(int(v) for v in scene.sensors()[0].film().crop_size()) if scene.sensors() else None
+            seen.append((scene_defs, renderer, size))
             del scene
+        sizes.append(size)
         if opts:
             if renderer is None:
                 raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator "
                                   "is not raycast")
             renderer.options.with_(**opts)
+    if reference and len(set(sizes[:-1] + sizes[-1:])) > 1:
+        other = sorted({z for z in sizes[:-1] if z != sizes[-1]})
+        raise OptionError(f"sweep: the reference renders at {sizes[-1][0]}x{sizes[-1][1]} pixels, the sweep at "
+                          f"{', '.join(f'{w}x{h}' for w, h in other)}: errors against a reference need the same "
+                          "film size (give the reference the sweep's size, or sweep the size without a reference)")
 
 
 def _render_twice(scene, spp, seed: int):
@@ -174,6 +191,27 @@ def _render_twice(scene, spp, seed: int):
     img = render(scene, spp=spp, seed=seed)
     warm = time.perf_counter() - t0
     return img, first, warm
+
+
+def _sweep_outputs(out_dir: str) -> list[str]:
+    """The files of a sweep in ``out_dir`` (what ``--fresh`` removes): its tables, manifest, contact sheet and
+    reference, and each image whose record (``NAME.json`` with a config and a key) is there with its PNG and
+    difference image. Other files (the user's own images, notes, data) are not a sweep's and stay."""
+    names = set(os.listdir(out_dir))
+    out = {n for n in (MANIFEST, "results.json", "results.csv", "contact_sheet.png", "reference.exr",
+                       "reference.png") if n in names}
+    for n in names:
+        if not n.endswith(".json") or n in out:
+            continue
+        try:
+            with open(os.path.join(out_dir, n), encoding="utf-8") as fh:
+                rec = json.load(fh)
+        except (OSError, ValueError):
+            continue
+        if isinstance(rec, dict) and "config" in rec and "key" in rec:
+            stem = n[:-5]
+            out |= {m for m in (n, stem + ".exr", stem + ".png", "diff_" + stem + ".png") if m in names}
+    return sorted(m for m in out if os.path.isfile(os.path.join(out_dir, m)))
 
 
 def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
@@ -195,10 +233,8 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
                 raise OptionError(f"sweep: {out_dir!r} holds a sweep of {held}, not of {here}; "
                                   "choose another folder or pass --fresh to replace it")
         if fresh:
-            for n in os.listdir(out_dir):
-                full = os.path.join(out_dir, n)
-                if os.path.isfile(full) and n.endswith((".exr", ".png", ".json", ".csv")):
-                    os.remove(full)
+            for n in _sweep_outputs(out_dir):
+                os.remove(os.path.join(out_dir, n))
     os.makedirs(out_dir, exist_ok=True)
     with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump({"scene": here}, fh)
@@ -316,8 +352,12 @@ def _add_differences(result: SweepResult, images: dict, combos, out_dir: str) ->
         record["diff_to"] = None
         if prev is None:
             continue
-        d = np.abs(images[values][..., :3].astype(np.float64) - images[prev][..., :3])
         record["diff_to"] = config_name(dict(zip([n for n, _ in result.params], prev, strict=True)))
+        if images[values].shape != images[prev].shape:  # a swept film size: no pixel-wise difference
+            record["diff"] = f"image sizes differ ({images[values].shape[1]}x{images[values].shape[0]} " \
+                             f"against {images[prev].shape[1]}x{images[prev].shape[0]})"
+            continue
+        d = np.abs(images[values][..., :3].astype(np.float64) - images[prev][..., :3])
         record["max_abs_diff"] = float(d.max())
         record["mean_abs_diff"] = float(d.mean())
         record["pixels_over_1_255"] = int(np.sum(d.max(axis=-1) > 1 / 255))

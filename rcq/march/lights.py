@@ -16,11 +16,12 @@ def _rgb(value) -> tuple:
     return tuple(float(v) for v in arr[:3])
 
 
-def scene_lights(scene) -> list[Light]:
-    """Lights for Blinn-Phong shading; environment emitters are not lights here.
+def scene_lights(scene, purpose: str = "shading") -> list[Light]:
+    """Lights for Blinn-Phong shading (or, ``purpose="scattering"``, physical mode's single scattering);
+    environment emitters are not lights here.
 
-    Raises SceneError for other delta emitters (e.g. ``spot``), which the
-    shading model does not know.
+    Raises SceneError for other emitters (``spot``, ``area``, ...), which neither knows; the message says
+    what to change for ``purpose``.
     """
     env = scene.environment()
     lights = []
@@ -40,6 +41,11 @@ def scene_lights(scene) -> list[Light]:
         elif name in ("ConstantBackgroundEmitter", "EnvironmentMapEmitter"):
             continue
         else:
+            if purpose == "scattering":
+                raise SceneError(
+                    f"single scattering (physical mode, albedo > 0) knows 'directional' and 'point' emitters "
+                    f"and the environment, not {name}; remove it or give the medium albedo 0 (absorption only)"
+                )
             raise SceneError(
                 f"shading knows 'directional' and 'point' emitters, not {name}; "
                 "remove it or use shading='none'"
@@ -47,9 +53,10 @@ def scene_lights(scene) -> list[Light]:
     return lights
 
 
-def view_direction(scene, sensor: int = 0) -> tuple:
-    """Unit direction from the volume towards the camera (minus its forward axis)."""
-    params = mi.traverse(scene.sensors()[sensor])
+def view_direction(scene, sensor=0) -> tuple:
+    """Unit direction from the volume towards the camera (minus its forward axis); ``sensor``: the
+    scene's sensor index or a sensor object (the one being rendered)."""
+    params = mi.traverse(scene.sensors()[sensor] if isinstance(sensor, int) else sensor)
     m = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
     forward = m[:3, 2] / np.linalg.norm(m[:3, 2])
     return tuple(float(-c) for c in forward)

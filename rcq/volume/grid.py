@@ -13,6 +13,7 @@ against Mitsuba's own evaluation at random points before it is used.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -33,6 +34,8 @@ class Grid:
     #: the medium's ``scale`` as the scene's ``mi.Float`` with its gradient, when one is asked of it (else None)
     scale_ad: object = field(default=None, repr=False)
     albedo: float | None = 0.0  # constant albedo, None if not constant
+    #: a constant albedo whose channels differ (an ``rgb`` albedo), else None: single scattering refuses it
+    albedo_rgb: tuple | None = None
     shape_id: str = ""
     #: what the lookup reads beyond the box: the gridvolume's wrap_mode, read from its lookups
     wrap: str = "clamp"
@@ -256,13 +259,34 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     data = data[..., 0]
     _check_finite(data)
     old.lookup = old._rows = None  # free the old storage before the new one is made
-    grid = Grid(data=data, to_local=old.to_local, scale=float(params["scale"]) if "scale" in params else 1.0,
-                albedo=old.albedo, shape_id=old.shape_id, wrap=old.wrap, filter=old.filter, shape=old.shape,
-                shapes=[old.shape], medium=med, phase_g=old.phase_g, phase_name=old.phase_name, packed=old.packed)
+    # the medium's constant albedo read again, as the scale (params.update() of either)
+    albedo, albedo_rgb = _albedo(params, old.albedo)
+    grid = Grid(data=data, to_local=old.to_local, scale=_scale(params),
+                albedo=albedo, albedo_rgb=albedo_rgb, shape_id=old.shape_id, wrap=old.wrap, filter=old.filter,
+                shape=old.shape, shapes=[old.shape], medium=med, phase_g=old.phase_g, phase_name=old.phase_name,
+                packed=old.packed)
     grid.signature, grid.checked_alone = old.signature, True
     del data
     grid.store(data_format)
     return grid
+
+
+def _scale(params) -> float:
+    """The medium's ``scale`` (1 without one), finite (else the lookups' check blames the grid's placement)."""
+    scale = float(params["scale"]) if "scale" in params else 1.0
+    if not math.isfinite(scale):
+        raise SceneError(f"the medium's 'scale' must be a finite number (got {scale})")
+    return scale
+
+
+def _albedo(params, default):
+    """The medium's constant albedo (its first channel; ``default`` when it is not constant) and, where its
+    channels differ (an ``rgb`` albedo), all of them (else None)."""
+    if "albedo.value.value" not in params:
+        return default, None
+    values = np.array(params["albedo.value.value"], dtype=np.float64).ravel()
+    rgb = tuple(float(v) for v in values) if values.size > 1 and np.ptp(values) > 0 else None
+    return float(values[0]), rgb
 
 
 def _check_finite(data: np.ndarray) -> None:
@@ -298,10 +322,8 @@ def _grid_of(shape, data_format: str) -> Grid:
         )
     data = data[..., 0]
     _check_finite(data)
-    albedo = None
-    if "albedo.value.value" in params:
-        albedo = float(np.array(params["albedo.value.value"]).ravel()[0])
-    scale = float(params["scale"]) if "scale" in params else 1.0
+    albedo, albedo_rgb = _albedo(params, None)
+    scale = _scale(params)
     phase_name = med.phase_function().class_name()
     phase_g = None
     if phase_name == "IsotropicPhaseFunction":
@@ -313,6 +335,7 @@ def _grid_of(shape, data_format: str) -> Grid:
         to_local=to_local if homogeneous else grid_to_local(params, "sigma_t.data"),
         scale=scale,
         albedo=albedo,
+        albedo_rgb=albedo_rgb,
         shape_id=shape.id(),
         shape=shape,
         shapes=[shape],
