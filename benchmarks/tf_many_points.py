@@ -3,10 +3,10 @@
 The MNI152 scan (``mni.xml``) with its TF resampled to K evenly spaced points (``fit.resample_tf``), post-
 classified, unshaded: the forward render and the TF gradient (``mi.render(scene, params)`` + ``dr.backward``
 of the image's mean squared error, :func:`common.gradient_timers`) with the search
-(``transfer.SEARCH_FROM`` = 1) and with the chain (``SEARCH_FROM`` above K), alternated ``--repeats`` times
-in one process after a warm-up of each; medians, the ratio search / chain, whether the images are equal bit
-for bit (the same segment, the same arithmetic) and the gradients' largest difference, beside the chain's
-against itself (the scatter-adds' order varies from run to run).
+(``transfer.SEARCH_FROM`` and ``COUNT_SEARCH_FROM`` = 1) and with the chain (both above K), alternated
+``--repeats`` times in one process after a warm-up of each; medians, the ratio search / chain, whether the
+images are equal bit for bit (the same segment, the same arithmetic) and the gradients' largest difference,
+beside the chain's against itself (the scatter-adds' order varies from run to run).
 
     python benchmarks/tf_many_points.py [--res 256] [--points 8 16 32 64 256] [--repeats 5] [--json ...]
 """
@@ -43,11 +43,11 @@ def measure(res: int, K: int, repeats: int) -> dict:
 
     out = {}
     for name, sf in (("search", 1), ("chain", 10 ** 9)):
-        transfer.SEARCH_FROM = sf
+        transfer.SEARCH_FROM = transfer.COUNT_SEARCH_FROM = sf
         out[name] = (image(), grad(arrays=True))
     equal = bool(np.array_equal(out["search"][0], out["chain"][0]))
     # the gradients' scatter-adds sum in an order that varies from run to run (threads): not bit for bit
-    transfer.SEARCH_FROM = 10 ** 9
+    transfer.SEARCH_FROM = transfer.COUNT_SEARCH_FROM = 10 ** 9
     again = grad(arrays=True)
     diff = max(float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-30))
                for a, b in zip(out["search"][1], out["chain"][1], strict=True))
@@ -56,12 +56,12 @@ def measure(res: int, K: int, repeats: int) -> dict:
     times = {f"{w}_{n}": [] for w in ("forward", "gradient") for n in ("search", "chain")}
     for _ in range(repeats):
         for name, sf in (("search", 1), ("chain", 10 ** 9)):
-            transfer.SEARCH_FROM = sf
+            transfer.SEARCH_FROM = transfer.COUNT_SEARCH_FROM = sf
             for what, fn in (("forward", forward), ("gradient", grad)):
                 t0 = time.perf_counter()
                 fn()
                 times[f"{what}_{name}"].append(time.perf_counter() - t0)
-    transfer.SEARCH_FROM = 32
+    transfer.SEARCH_FROM, transfer.COUNT_SEARCH_FROM = 32, 256
     med = {k: statistics.median(v) for k, v in times.items()}
     return {"K": K, **{f"{k}_s": v for k, v in med.items()},
             "forward_search_over_chain": med["forward_search"] / med["forward_chain"],

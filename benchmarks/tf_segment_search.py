@@ -3,8 +3,8 @@
 K-entry TFs (evenly spaced points, random colours), 4M random values; each of rcq's two lookups, the forward's
 ``LinearTF.eval_with_slopes`` (a chain of K comparisons and nine selects) and the adjoint's
 ``LinearTF.lookup_arrays`` (K - 1 comparisons counted, then eight gathers), with the chain and with the search
-(``SEARCH_FROM`` set above K, then to 1), evaluated alternately ``--repeats`` times; medians, and whether the
-two give the same bits (they find the same segment).
+(``SEARCH_FROM`` and ``COUNT_SEARCH_FROM`` set above K, then to 1), evaluated alternately ``--repeats``
+times; medians, and whether the two give the same bits (they find the same segment).
 
     python benchmarks/tf_segment_search.py [--entries 7 16 32 64 128 256] [--repeats 7] [--json ...]
 """
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
             for f, fn in fns.items():
                 outs = []
                 for w, sf in (("chain", 10 ** 9), ("search", 1)):
-                    transfer.SEARCH_FROM = sf
+                    transfer.SEARCH_FROM = transfer.COUNT_SEARCH_FROM = sf
                     out = fn(V + 0.0)
                     t0 = time.perf_counter()
                     dr.eval(out)
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
                         outs.append([np.array(o) for o in out])
                 if not rep:
                     same &= all(np.array_equal(a, b) for a, b in zip(*outs, strict=True))
-        transfer.SEARCH_FROM = 32
+        transfer.SEARCH_FROM, transfer.COUNT_SEARCH_FROM = 32, 256
         med = {n: statistics.median(t) for n, t in times.items()}
         row = {"K": K, "same_bits": bool(same), "median_s": med, "all": times}
         rows.append(row)

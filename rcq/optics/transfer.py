@@ -64,9 +64,13 @@ def _color3(name: str, value) -> np.ndarray:
 
 
 #: from this many control points on, a sample's TF segment is found by a binary search over the points'
-#: values (log2 K gathers from a table of K entries) instead of a chain of K comparisons and selects; the
-#: same segment, so the same bits (BENCHMARKS.md, "Many-point TFs")
+#: values (log2 K gathers from a table of K entries) instead of a chain of K comparisons and nine selects
+#: (:meth:`LinearTF.eval_with_slopes`); the same segment, so the same bits (BENCHMARKS.md, "Many-point TFs":
+#: the search 0.74x the chain's time at 32 points, 1.27x at 16)
 SEARCH_FROM = 32
+#: the same for :meth:`LinearTF.lookup_arrays` (the adjoint's), whose chain is a comparison and an add per
+#: point: the search 0.71x its time at 256 points, 1.16x at 128
+COUNT_SEARCH_FROM = 256
 
 
 def _count_at_most(v, X, K: int):
@@ -216,7 +220,7 @@ class LinearTF:
         pts = self.points
         K = pts.shape[0]
         X = mi.Float(pts[:, 0].astype(np.float32))
-        if K >= SEARCH_FROM:  # the count below, searched (v >= x_0 for every k > 0)
+        if K >= COUNT_SEARCH_FROM:  # the count below, searched (v >= x_0 for every k > 0)
             k = dr.maximum(_count_at_most(v, X, K), 1) - 1
         else:
             k = mi.UInt32(0)

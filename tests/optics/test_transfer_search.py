@@ -57,6 +57,7 @@ def test_search_and_chain_give_the_same_bits(K, rng, monkeypatch):
     out = []
     for search_from in (10 ** 9, 1):  # the chain, then the search
         monkeypatch.setattr(transfer, "SEARCH_FROM", search_from)
+        monkeypatch.setattr(transfer, "COUNT_SEARCH_FROM", search_from)
         out.append([np.array(o) for o in (*tf.eval_with_slopes(v), *tf.lookup_arrays(v, color, alpha))])
     for a, b in zip(*out, strict=True):
         np.testing.assert_array_equal(a, b)
