@@ -265,8 +265,9 @@ class VolumeRenderer:
         self._voxel_values = None
         #: the sensor whose rays are traced (the plugin sets it for gradients, from ``mi.render(scene,
         #: sensor=...)``): its ``medium`` says whether the camera starts inside a volume (unless ``sample``
-        #: is given the camera's medium, as Mitsuba's render gives it), its direction shades
-        #: ``order="pre"``; None: the scene's first sensor
+        #: is given the camera's medium, as Mitsuba's render gives it); None: the scene's first sensor.
+        #: ``order="pre"`` shades for the scene's first sensor's direction, as the image does
+        #: (:meth:`_lights_and_view`)
         self.sensor = None
 
     def _sensor(self, scene):
@@ -409,7 +410,10 @@ class VolumeRenderer:
                     f"shading={self.options.shading!r} needs a 'directional' or 'point' "
                     "emitter in the scene (the environment does not light the shading model)"
                 )
-            return lights, view_direction(scene, self._sensor(scene))
+            # the view that order="pre" shades its voxels for: the scene's first sensor's, whatever sensor is
+            # rendered, as the image takes it (Mitsuba's sample() is not told the sensor:
+            # tests/test_review4.py's xfail), so that a gradient is the derivative of the image rendered
+            return lights, view_direction(scene, scene.sensors()[0] if scene.sensors() else self._sensor(scene))
         if any(self.scattering(scene, g) is not None for g in self._grids):
             return scene_lights(scene, "scattering"), (0.0, 0.0, 1.0)
         return (), (0.0, 0.0, 1.0)
@@ -780,7 +784,10 @@ class VolumeRenderer:
         Phong factors (:func:`rcq.march.adjoint_tf.voxel_shading`; None unshaded), kept while the grid, the
         lights, the view and the shading are the same (a TF fit changes the TF, not the data, from one
         gradient to the next)."""
-        key = (self._grid_key, grid.data_format, opts.shading, opts.key("classified"),
+        # the classification's options but the TF's (which a fit changes every iteration: v and m do not
+        # depend on it): the shading and its coefficients, the storage
+        classified = {k: v for k, v in json.loads(opts.key("classified")).items() if not k.startswith("tf")}
+        key = (self._grid_key, grid.data_format, opts.shading, json.dumps(classified, sort_keys=True),
                [repr(li) for li in lights], [round(float(c), 6) for c in view])
         if self._voxel_values is None or self._voxel_values[0] != key:
             self._voxel_values = None

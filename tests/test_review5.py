@@ -1,0 +1,82 @@
+r"""A user's review of the one-pass TF adjoint, the pre-classified adjoint at the flush (``pre_direct``,
+``_padded_values``), the many-point TF search and the shared skip cache, through ``mi.render`` as a Mitsuba
+user calls it (helpers and tolerances of ``tests/test_review3.py``: gradients of :math:`\sum w\cdot I` by
+``dr.backward`` through ``mi.render(scene, params, seed_grad=SG)``, central differences at ``seed=SG``).
+"""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import rcq.renderer
+from tests.test_review3 import ALPHA, COLOR, FD_TOL, PTS, _blob, _fd, _grad, _persp, _rel, _scene, _weights
+
+SECOND = _persp((12, 10), origin=(-3, 1, 3))
+
+
+def test_pre_phong_gradient_of_the_second_sensor_is_its_images_derivative():
+    """``order="pre"`` shades each voxel once, for one view direction. The image of ``mi.render(scene,
+    sensor=1)`` takes the first sensor's (Mitsuba's ``sample`` is not told the sensor; rendering from the
+    rendered sensor's is tests/test_review4.py's xfail: overriding ``render`` loses Ctrl-C), while its
+    gradient took sensor 1's: the gradient was 3.2e-2 off the image's central differences (so a multi-view
+    ``rcq fit`` of a pre-classified Phong scene followed the derivative of other images than those it
+    compared). Now both take the first sensor's: to FD_TOL. The post-classified order shades per sample
+    from the ray itself and was right already; the first sensor's gradient stays right."""
+    integrator = {"tf": "linear", "tf_points": PTS, "termination": 0.0, "order": "pre", "shading": "phong"}
+    two = _scene(_blob(), integrator, sun=True, sensor2=SECOND)
+    keys = [COLOR, ALPHA]
+    for sensor in (1, 0):
+        w = _weights(two, sensor=sensor)
+        g = _grad(two, keys, w, sensor=sensor)
+        entries = np.argsort(-np.abs(g))[:3]
+        fd = _fd(two, keys, w, entries, sensor=sensor)
+        assert np.abs(fd).max() > 1.0
+        assert np.abs(g[entries] - fd).max() < FD_TOL * np.abs(fd).max(), sensor
+
+
+@pytest.mark.parametrize("shading", ["none", "phong"])
+def test_a_tf_fit_reads_the_voxels_values_once(shading, monkeypatch):
+    """``VolumeRenderer._padded_values`` keeps the padded voxels' values (and Phong factors) while the grid,
+    lights, view and shading stay: a TF fit changes only the TF, so three gradients with three TFs read the
+    voxels once. Its key held the whole classification key, the TF's points included, so every iteration of
+    a fit read them again (3 reads; on the MNI scan a pass over 8.7 M voxels with their gradients per
+    iteration). A change of what they depend on still reads them again (the diffuse coefficient, the
+    light), and each gradient equals a fresh scene's with the same values (no stale entry)."""
+    calls = []
+    real = rcq.renderer.voxel_values
+    monkeypatch.setattr(rcq.renderer, "voxel_values", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "order": "pre", "shading": shading}, sun=True)
+    w = _weights(d)
+    scene = mi.load_dict(d)
+
+    def alphas(it):
+        return mi.Float((np.array([0.05, 0.5, 0.6, 0.7]) * (0.9 - 0.2 * it)).astype(np.float32))
+
+    def fresh(it, **changes):
+        s = mi.load_dict(d)
+        p = mi.traverse(s)
+        p[ALPHA] = alphas(it)
+        for k, v in changes.items():
+            p[k] = v
+        p.update()
+        return _grad(d, [COLOR, ALPHA], w, scene=s)
+
+    for it in range(3):
+        params = mi.traverse(scene)
+        params[ALPHA] = alphas(it)
+        params.update()
+        g = _grad(d, [COLOR, ALPHA], w, scene=scene)
+    assert len(calls) == 1
+    assert _rel(g, fresh(2)) < 1e-5
+    if shading == "phong":
+        for key, value in (("integrator.diffuse", mi.Float(0.25)), ("sun.irradiance.value", mi.Color3f(0.4, 2, 0.9))):
+            calls.clear()
+            params = mi.traverse(scene)
+            params[key] = value
+            params.update()
+            g = _grad(d, [COLOR, ALPHA], w, scene=scene)
+            assert len(calls) == 1, key  # read again (a fresh scene's renderer reads its own below)
+            assert _rel(g, fresh(2, **{"integrator.diffuse": mi.Float(0.25)}, **(
+                {"sun.irradiance.value": value} if key.startswith("sun") else {}))) < 1e-5, key
