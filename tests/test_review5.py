@@ -80,3 +80,21 @@ def test_a_tf_fit_reads_the_voxels_values_once(shading, monkeypatch):
             assert len(calls) == 1, key  # read again (a fresh scene's renderer reads its own below)
             assert _rel(g, fresh(2, **{"integrator.diffuse": mi.Float(0.25)}, **(
                 {"sun.irradiance.value": value} if key.startswith("sun") else {}))) < 1e-5, key
+
+
+def test_an_optimisers_opacity_just_above_1_is_named_with_its_digits():
+    """An Adam step leaves an opacity at 1.0000033; params.update(opt) refused it, rightly, saying "alpha must
+    lie in [0, 1] (got 1)": a value inside the range as shown. Now the digits that put it outside are shown;
+    values that :g shows outside the range keep their short form (the README's "got 1.5")."""
+    from rcq.errors import OptionError
+
+    scene = mi.load_dict(_scene(_blob(8), {"tf": "linear", "tf_points": PTS}))
+    params = mi.traverse(scene)
+    for value, shown in ((1.0000033, "1.0000033"), (-1e-7, "-1e-07"), (1.5, "1.5")):
+        alpha = np.array([0.05, 0.5, 0.6, 0.7], np.float32)
+        alpha[1] = value
+        params[ALPHA] = mi.Float(alpha)
+        with pytest.raises(OptionError, match=r"control point 2 .*alpha must lie in \[0, 1\] \(got ([^)]*)\)") as e:
+            params.update()
+        got = str(e.value).rsplit("(got ", 1)[1].rstrip(")")
+        assert got.startswith(shown) and not 0.0 <= float(got) <= 1.0, got

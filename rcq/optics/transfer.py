@@ -122,8 +122,11 @@ class LinearTF:
                 x = row[j]
                 if not (math.isfinite(x) and 0.0 <= x <= 1.0):
                     what = "be finite" if not math.isfinite(x) else "lie in [0, 1]"
+                    shown = f"{x:g}"
+                    if math.isfinite(x) and 0.0 <= float(shown) <= 1.0:  # an optimiser's 1.0000033 showed as 1
+                        shown = repr(float(x))
                     raise OptionError(f"transfer function: control point {i + 1} (value {row[0]:g}): "
-                                      f"{name} must {what} (got {x:g})")
+                                      f"{name} must {what} (got {shown})")
         pts.setflags(write=False)
         object.__setattr__(self, "points", pts)
 
