@@ -520,6 +520,14 @@ class VolumeRenderer:
         if len(grids) > 1 or len(grid.shapes) > 1:
             raise OptionError("gradients of a scene with several volumes (or one medium in several shapes) "
                               "are not supported: render one volume per scene for gradients")
+        if opts.for_volume(grid.shape_id) is not opts:  # volume_tf gives the one volume its own TF
+            asked = [k for k in TF_ARRAYS if k in inputs]
+            if asked:
+                raise OptionError(
+                    f"a gradient is asked of {', '.join('integrator.' + k for k in asked)}, but 'volume_tf' gives "
+                    f"the volume {grid.shape_id!r} its own TF: the integrator's TF does not reach the image; put "
+                    "the TF on the integrator (no volume_tf) to differentiate it")
+            opts = opts.for_volume(grid.shape_id)  # the TF the image is rendered with
         if "sigma_t.value.value" in inputs:
             raise OptionError("gradients of a homogeneous medium's sigma_t are not supported: use a "
                               "'gridvolume' sigma_t (one voxel is enough)")
@@ -686,8 +694,8 @@ class VolumeRenderer:
             attached = plan.grid.lookup
             # TF mode by cells: post-classified by a linear TF of the value alone (its slopes: the explicit
             # derivative; a gradient stencil, Phong's, stays with AD)
-            tf_cells = (self.tf_by_cells and C is not None and self.options.order == "post"
-                        and not self.options.needs_gradient and getattr(plan.classify, "with_slopes", None) is not None)
+            tf_cells = (self.tf_by_cells and C is not None and plan.opts.order == "post"
+                        and not plan.opts.needs_gradient and getattr(plan.classify, "with_slopes", None) is not None)
             rgba = None
             if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
                 rgba = plan.classify.rgba
@@ -822,7 +830,7 @@ class VolumeRenderer:
         gradient's in TF mode, rcq.march.skip "Gradients"). Its lookup is the bricked one, read one sample
         ahead (equal values bit for bit, rcq.volume.packed). None elsewhere, or with
         :attr:`forward_primal` off."""
-        opts = self.options
+        opts = self.options.for_volume(self.grids(scene)[0].shape_id)  # the image's own TF (volume_tf)
         if not (self.forward_primal and opts.tf is not None and opts.order == "post" and not opts.needs_gradient
                 and set(inputs) == {"sigma_t.data"}):
             return None

@@ -98,3 +98,30 @@ def test_an_optimisers_opacity_just_above_1_is_named_with_its_digits():
             params.update()
         got = str(e.value).rsplit("(got ", 1)[1].rstrip(")")
         assert got.startswith(shown) and not 0.0 <= float(got) <= 1.0, got
+
+
+VOLUME_TF_POINTS = "0 0.2 0.3 0.9 0; 0.5 0.9 0.6 0.1 0.6; 1 1 1 1 0.9"
+
+
+@pytest.mark.parametrize("extra", [{}, {"shading": "phong"}, {"order": "pre"}], ids=["post", "phong", "pre"])
+def test_volume_tf_on_the_one_volume_is_the_gradients_tf(extra):
+    """``volume_tf`` may give the scene's only volume its own TF: the image is rendered with it (the forward
+    plan takes ``for_volume``), but the gradient plan took the integrator's TF, so the data gradient was
+    that of another image (1.77 and 0.81 of its largest entry off, post unshaded and Phong) and the
+    integrator's TF arrays, which the image does not depend on, got a nonzero gradient silently. Now the data
+    gradient equals the one of the same TF put on the integrator (the same kernels: to 1e-6, the threaded
+    scatter-adds' order), and a gradient of the integrator's TF is refused naming volume_tf."""
+    import json
+
+    from rcq.errors import OptionError
+
+    data_key = "cube.interior_medium.sigma_t.data"
+    vt = json.dumps({"cube": {"tf": "linear", "tf_points": VOLUME_TF_POINTS}})
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "volume_tf": vt, **extra}, sun=True)
+    same = _scene(_blob(), {"tf": "linear", "tf_points": VOLUME_TF_POINTS, **extra}, sun=True)
+    w = _weights(d)
+    g = _grad(d, [data_key], w)
+    assert np.abs(g).max() > 0.1
+    assert _rel(g, _grad(same, [data_key], w)) < 1e-6
+    with pytest.raises(OptionError, match=r"integrator.tf_points_alpha, but 'volume_tf' gives the volume 'cube'"):
+        _grad(d, [ALPHA], w)
