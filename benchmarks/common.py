@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import platform
+import statistics
 import subprocess
 import time
 
@@ -109,6 +110,43 @@ def save_json(path, result) -> None:
     if path:
         with open(path, "w", encoding="utf-8") as fh:
             json.dump(result, fh, indent=2)
+
+
+def save_rows(path, args, rows, **extra) -> None:
+    """Write a benchmark's rows with the date, the machine, the commit and the arguments."""
+    save_json(path, {"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(),
+                     "args": vars(args), **extra, "rows": rows})
+
+
+def switch_gradients(scene, keys, switch: str, names, repeats: int) -> dict:
+    """A forward render and the gradient of :func:`gradient_timers` with the renderer's boolean ``switch``
+    on (``names[0]``) and off (``names[1]``), alternated ``repeats`` times in one process after a warm-up of
+    each: medians (``forward_s``, ``<name>_s``), ratios to the forward render (``ratio_<name>``) and the largest
+    difference of the two gradients relative to the second's largest entry (``max_rel_diff``)."""
+    import numpy as np
+
+    R = scene.integrator().renderer
+    forward, grad = gradient_timers(scene, keys)
+
+    def gradient(on):
+        def run():
+            setattr(R, switch, on)
+            return grad(arrays=True)
+        return run
+
+    fns = {names[0]: gradient(True), names[1]: gradient(False)}
+    forward()
+    g_on, g_off = (fn() for fn in fns.values())  # warm-up: trace and compile each
+    diff = max(float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-30)) for a, b in zip(g_on, g_off, strict=True))
+    times = {"forward": [], **{n: [] for n in names}}
+    for _ in range(repeats):
+        for name, fn in (("forward", forward), *fns.items()):
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    med = {n: statistics.median(t) for n, t in times.items()}
+    return {"forward_s": med["forward"], **{f"{n}_s": med[n] for n in names},
+            **{f"ratio_{n}": med[n] / med["forward"] for n in names}, "max_rel_diff": diff, "all": times}
 
 
 def gradient_timers(scene, keys, seed: int = 1):

@@ -18,11 +18,10 @@ medians and their ratio. Target (issue 17): gradient / forward <= 3.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
-from common import git_rev, gradient_timers, machine
+from common import gradient_timers, save_rows
 
 
 def cases(res: int):
@@ -87,9 +86,7 @@ def main(argv=None) -> int:
         rows.append(r)
         print(f"{name:40s} forward {r['forward_s']:.3f} s, gradient {r['gradient_s']:.3f} s: {r['ratio']:.2f}x; "
               f"without skipping {r['gradient_noskip_s']:.3f} s: {r['ratio_noskip']:.2f}x", flush=True)
-    with open(args.json, "w", encoding="utf-8") as fh:
-        json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "args": vars(args),
-                   "rows": rows}, fh, indent=1)
+    save_rows(args.json, args, rows)
     return 0
 
 

@@ -14,12 +14,8 @@ that nothing else moved). Target (issue 17): gradient / forward <= 3.
 from __future__ import annotations
 
 import argparse
-import json
-import statistics
-import time
 
-import numpy as np
-from common import git_rev, gradient_timers, machine
+from common import save_rows, switch_gradients
 from grad_cost_scan import cases as scan_cases
 
 
@@ -54,29 +50,7 @@ def cases(res: int):
 
 def measure(make, keys_of, repeats: int) -> dict:
     scene = make()
-    R = scene.integrator().renderer
-    forward, grad = gradient_timers(scene, keys_of(scene))
-
-    def gradient(explicit):
-        def run():
-            R.tf_explicit = explicit
-            return grad(arrays=True)
-        return run
-
-    explicit, ad = gradient(True), gradient(False)
-    forward()
-    g_ex, g_ad = explicit(), ad()  # warm-up: trace and compile each
-    diff = max(float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-30)) for a, b in zip(g_ex, g_ad, strict=True))
-    times = {"forward": [], "explicit": [], "ad": []}
-    for _ in range(repeats):
-        for name, fn in (("forward", forward), ("explicit", explicit), ("ad", ad)):
-            t0 = time.perf_counter()
-            fn()
-            times[name].append(time.perf_counter() - t0)
-    f = statistics.median(times["forward"])
-    e, a = statistics.median(times["explicit"]), statistics.median(times["ad"])
-    return {"forward_s": f, "explicit_s": e, "ad_s": a, "ratio_explicit": e / f, "ratio_ad": a / f,
-            "max_rel_diff_explicit_vs_ad": diff, "all": times}
+    return switch_gradients(scene, keys_of(scene), "tf_explicit", ("explicit", "ad"), repeats)
 
 
 def main(argv=None) -> int:
@@ -99,10 +73,8 @@ def main(argv=None) -> int:
         rows.append(r)
         print(f"{name:40s} forward {r['forward_s']:.4f} s; gradient explicit {r['explicit_s']:.4f} s "
               f"({r['ratio_explicit']:.2f}x), AD {r['ad_s']:.4f} s ({r['ratio_ad']:.2f}x); "
-              f"max rel diff {r['max_rel_diff_explicit_vs_ad']:.1e}", flush=True)
-    with open(args.json, "w", encoding="utf-8") as fh:
-        json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "args": vars(args),
-                   "rows": rows}, fh, indent=1)
+              f"max rel diff {r['max_rel_diff']:.1e}", flush=True)
+    save_rows(args.json, args, rows)
     return 0
 
 

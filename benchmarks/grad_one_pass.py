@@ -14,12 +14,8 @@ to the largest entry. Target (issue 17): gradient / forward <= 3.
 from __future__ import annotations
 
 import argparse
-import json
-import statistics
-import time
 
-import numpy as np
-from common import git_rev, gradient_timers, machine
+from common import save_rows, switch_gradients
 from grad_cost_tfadj import cases as tfadj_cases
 
 
@@ -30,29 +26,7 @@ def cases(res: int):
 
 def measure(make, keys_of, repeats: int) -> dict:
     scene = make()
-    R = scene.integrator().renderer
-    forward, grad = gradient_timers(scene, keys_of(scene))
-
-    def gradient(one_pass):
-        def run():
-            R.tf_one_pass = one_pass
-            return grad(arrays=True)
-        return run
-
-    one, two = gradient(True), gradient(False)
-    forward()
-    g_one, g_two = one(), two()  # warm-up: trace and compile each
-    diff = max(float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-30)) for a, b in zip(g_one, g_two, strict=True))
-    times = {"forward": [], "one_pass": [], "two_pass": []}
-    for _ in range(repeats):
-        for name, fn in (("forward", forward), ("one_pass", one), ("two_pass", two)):
-            t0 = time.perf_counter()
-            fn()
-            times[name].append(time.perf_counter() - t0)
-    f = statistics.median(times["forward"])
-    o, t = statistics.median(times["one_pass"]), statistics.median(times["two_pass"])
-    return {"forward_s": f, "one_pass_s": o, "two_pass_s": t, "ratio_one_pass": o / f, "ratio_two_pass": t / f,
-            "max_rel_diff": diff, "all": times}
+    return switch_gradients(scene, keys_of(scene), "tf_one_pass", ("one_pass", "two_pass"), repeats)
 
 
 def main(argv=None) -> int:
@@ -76,9 +50,7 @@ def main(argv=None) -> int:
         print(f"{name:40s} forward {r['forward_s']:.4f} s; gradient one pass {r['one_pass_s']:.4f} s "
               f"({r['ratio_one_pass']:.2f}x), two passes {r['two_pass_s']:.4f} s ({r['ratio_two_pass']:.2f}x); "
               f"max rel diff {r['max_rel_diff']:.1e}", flush=True)
-    with open(args.json, "w", encoding="utf-8") as fh:
-        json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "args": vars(args),
-                   "rows": rows}, fh, indent=1)
+    save_rows(args.json, args, rows)
     return 0
 
 

@@ -14,12 +14,11 @@ beside the chain's against itself (the scatter-adds' order varies from run to ru
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
 import numpy as np
-from common import git_rev, gradient_timers, machine
+from common import gradient_timers, save_rows
 
 
 def measure(res: int, K: int, repeats: int) -> dict:
@@ -90,9 +89,7 @@ def main(argv=None) -> int:
               f"chain {r['gradient_chain_s'] * 1e3:.1f} ms ({r['gradient_search_over_chain']:.2f}); "
               f"images equal {r['images_equal_bit_for_bit']}, gradients {r['gradient_max_rel_diff']:.1e} "
               f"(chain against itself {r['gradient_max_rel_diff_chain_rerun']:.1e})", flush=True)
-    with open(args.json, "w", encoding="utf-8") as fh:
-        json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "args": vars(args),
-                   "rows": rows}, fh, indent=1)
+    save_rows(args.json, args, rows)
     return 0
 
 

@@ -12,12 +12,11 @@ times; medians, and whether the two give the same bits (they find the same segme
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
 import numpy as np
-from common import git_rev, machine
+from common import save_rows
 
 
 def main(argv=None) -> int:
@@ -68,9 +67,7 @@ def main(argv=None) -> int:
         print(f"K = {K:3d}: eval_with_slopes chain {ms['eval_with_slopes_chain']}, search "
               f"{ms['eval_with_slopes_search']}; lookup_arrays chain {ms['lookup_arrays_chain']}, search "
               f"{ms['lookup_arrays_search']} (same bits: {same})", flush=True)
-    with open(args.json, "w", encoding="utf-8") as fh:
-        json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "args": vars(args),
-                   "rows": rows}, fh, indent=1)
+    save_rows(args.json, args, rows)
     return 0
 
 
