@@ -48,34 +48,38 @@ def cases(res: int):
     return out
 
 
-def measure(make, keys_of, repeats: int) -> dict:
-    scene = make()
-    return switch_gradients(scene, keys_of(scene), "tf_explicit", ("explicit", "ad"), repeats)
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def switched_main(argv, doc: str, cases_of, switch: str, names, labels, default_json: str) -> int:
+    """A command-line benchmark of the renderer's ``switch`` on (``names[0]``, printed ``labels[0]``) against off,
+    over ``cases_of(res)`` (:func:`common.switch_gradients` per case); this one's and ``grad_one_pass.py``'s."""
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--only", default="", help="measure only the cases whose name contains this")
-    ap.add_argument("--json", default="results-tfadj.json")
+    ap.add_argument("--json", default=default_json)
     args = ap.parse_args(argv)
 
     import rcq
 
     rcq.set_variant("llvm_ad_rgb")
     rows = []
-    for name, make, keys_of in cases(args.res):
+    for name, make, keys_of in cases_of(args.res):
         if args.only not in name:
             continue
-        r = measure(make, keys_of, args.repeats)
+        scene = make()
+        r = switch_gradients(scene, keys_of(scene), switch, names, args.repeats)
         r["case"] = name
         rows.append(r)
-        print(f"{name:40s} forward {r['forward_s']:.4f} s; gradient explicit {r['explicit_s']:.4f} s "
-              f"({r['ratio_explicit']:.2f}x), AD {r['ad_s']:.4f} s ({r['ratio_ad']:.2f}x); "
+        on, off = names
+        print(f"{name:40s} forward {r['forward_s']:.4f} s; gradient {labels[0]} {r[on + '_s']:.4f} s "
+              f"({r['ratio_' + on]:.2f}x), {labels[1]} {r[off + '_s']:.4f} s ({r['ratio_' + off]:.2f}x); "
               f"max rel diff {r['max_rel_diff']:.1e}", flush=True)
     save_rows(args.json, args, rows)
     return 0
+
+
+def main(argv=None) -> int:
+    return switched_main(argv, __doc__, cases, "tf_explicit", ("explicit", "ad"), ("explicit", "AD"),
+                         "results-tfadj.json")
 
 
 if __name__ == "__main__":

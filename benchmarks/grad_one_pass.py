@@ -13,10 +13,8 @@ to the largest entry. Target (issue 17): gradient / forward <= 3.
 
 from __future__ import annotations
 
-import argparse
-
-from common import save_rows, switch_gradients
 from grad_cost_tfadj import cases as tfadj_cases
+from grad_cost_tfadj import switched_main
 
 
 def cases(res: int):
@@ -24,34 +22,9 @@ def cases(res: int):
     return [c for c in tfadj_cases(res) if "TF" in c[0] and " pre " not in c[0]]
 
 
-def measure(make, keys_of, repeats: int) -> dict:
-    scene = make()
-    return switch_gradients(scene, keys_of(scene), "tf_one_pass", ("one_pass", "two_pass"), repeats)
-
-
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--res", type=int, default=256)
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--only", default="", help="measure only the cases whose name contains this")
-    ap.add_argument("--json", default="results-one-pass.json")
-    args = ap.parse_args(argv)
-
-    import rcq
-
-    rcq.set_variant("llvm_ad_rgb")
-    rows = []
-    for name, make, keys_of in cases(args.res):
-        if args.only not in name:
-            continue
-        r = measure(make, keys_of, args.repeats)
-        r["case"] = name
-        rows.append(r)
-        print(f"{name:40s} forward {r['forward_s']:.4f} s; gradient one pass {r['one_pass_s']:.4f} s "
-              f"({r['ratio_one_pass']:.2f}x), two passes {r['two_pass_s']:.4f} s ({r['ratio_two_pass']:.2f}x); "
-              f"max rel diff {r['max_rel_diff']:.1e}", flush=True)
-    save_rows(args.json, args, rows)
-    return 0
+    return switched_main(argv, __doc__, cases, "tf_one_pass", ("one_pass", "two_pass"), ("one pass", "two passes"),
+                         "results-one-pass.json")
 
 
 if __name__ == "__main__":
