@@ -171,6 +171,14 @@ class _RunSums:
         return RunState(new, key, g)
 
 
+def _color_alpha(grad, K: int):
+    """A TF's gradient (4K entries: r, g, b, alpha of each point, float32 or float64) as ``(mi.Color3f,
+    mi.Float)`` of K entries each."""
+    i = dr.arange(mi.UInt32, K) * 4
+    g = [mi.Float(dr.gather(type(grad), grad, i + j)) for j in range(4)]
+    return mi.Color3f(g[0], g[1], g[2]), g[3]
+
+
 class _TFCompositor:
     """The compositor seen through :class:`RunState` (the loop's ``alive`` reads the compositing state)."""
 
@@ -278,9 +286,7 @@ class TFAdjoint(_RunSums):
 
     def color_alpha(self):
         """The gradient as ``(mi.Color3f, mi.Float)``, K entries each."""
-        i = dr.arange(mi.UInt32, self.K) * 4
-        g = [dr.gather(mi.Float, self.grad, i + j) for j in range(4)]
-        return mi.Color3f(g[0], g[1], g[2]), g[3]
+        return _color_alpha(self.grad, self.K)
 
     def _flush(self, k, g, active):
         """Scatter-add the partials of segment k: the four entries (r, g, b, alpha) of point k and of
@@ -406,9 +412,7 @@ class PreAdjoint(_RunSums):
 
     def color_alpha(self):
         """(direct) The TF's gradient as ``(mi.Color3f, mi.Float)``, K entries each."""
-        i = dr.arange(mi.UInt32, self.direct[2]) * 4
-        g = [mi.Float(dr.gather(type(self.grad), self.grad, i + j)) for j in range(4)]
-        return mi.Color3f(g[0], g[1], g[2]), g[3]
+        return _color_alpha(self.grad, self.direct[2])
 
     def _flush(self, base, g, active):
         """Scatter-add the cell's partials: per corner its four channels, one 4-wide scatter-add; direct,
@@ -465,6 +469,8 @@ def voxel_segments(grid, opts, tf, color, alpha, v=None, m=None):
     (``v``: the padded voxels' values, :func:`~rcq.volume.classify.voxel_values`, if the caller has them).
     Shaded (Phong), ``m``: the voxels' shading factors (:func:`voxel_shading`), a fourth entry
     ``(t, code, K, m)``: the colour's partial is :math:`m` times the bracket (:math:`c' = c\,m + s`)."""
+    if tf.points.shape[0] > SEGMENT_MASK + 1:
+        raise ValueError(f"voxel_segments: at most {SEGMENT_MASK + 1} TF points (got {tf.points.shape[0]})")
     color, alpha = dr.detach(color), dr.detach(alpha)
     if v is None:
         v, _, _ = voxel_values(grid, opts, PAD)
