@@ -290,10 +290,13 @@ class VolumeRenderer:
         tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value") if k in p]
         # a new data array has a new JIT index; a homogeneous sigma_t (one value) is keyed by its value
         # the media's scale and constant albedo too: params.update() of either changes the image (a Python
-        # float, a one-value array: read as values)
+        # float; a one-value array, which params.update() overwrites in place: read as values). The albedo
+        # only in physical mode, where it scatters: reading it waits for every kernel in flight (6 ms a call
+        # during a gradient), and TF modes do not use it
+        physical = self.options.tf is None
         constants = tuple((float(p["scale"]) if "scale" in p else 1.0,
                            tuple(np.array(p["albedo.value.value"], dtype=np.float64).ravel().tolist())
-                           if "albedo.value.value" in p else None) for p in media)
+                           if physical and "albedo.value.value" in p else None) for p in media)
         key = (id(scene), tuple(float(t[0]) if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
                                 else t.array.index for t in tensors), constants)
         if self._grid is None or key != self._grid_key:
