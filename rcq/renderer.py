@@ -555,7 +555,8 @@ class VolumeRenderer:
         opts = self.options
         if not (self.reuse_classified and self.tf_explicit and opts.order == "pre"
                 and (opts.shading == "none" or self.pre_direct)
-                and opts.interpolation == "trilinear" and not opts.storage_bits and inputs
+                and (opts.interpolation == "trilinear" or (self.pre_direct and opts.shading == "none"))
+                and not opts.storage_bits and inputs
                 and set(inputs) <= set(TF_ARRAYS) and getattr(opts.tf, "kind", None) == "linear"):
             return None
         grid = self.grids(scene)[0]
@@ -690,12 +691,14 @@ class VolumeRenderer:
             rgba = None
             if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
                 rgba = plan.classify.rgba
-                classify = explicit_pre_classifier(rgba)
+                goss = plan.opts.interpolation == "goss"
+                classify = explicit_pre_classifier(rgba, goss)
                 direct = None
                 if self.pre_direct and tf_inputs <= set(TF_ARRAYS):
                     tf = plan.opts.tf  # the classification's adjoint at the replay's flush (no grid of gradients)
                     v, m = self._padded_values(plan.grid, plan.opts, *self._lights_and_view(scene))
-                    direct = voxel_segments(plan.grid, plan.opts, tf._tf, tf._color, tf._alpha, v, m)
+                    direct = voxel_segments(plan.grid, plan.opts, tf._tf, tf._color, tf._alpha, v, m,
+                                            dr.detach(rgba.array) if goss else None)
                 replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
                                        absolute=self.tf_explicit_absolute, direct=direct)
                 plan = dataclasses.replace(plan, classify=classify)
@@ -805,7 +808,11 @@ class VolumeRenderer:
                 and tf._tf.kind == "linear" and plan.classify is not None and plan.source is None):
             return None
         if plan.opts.order == "pre":  # trilinear with clamped borders (the cells of rcq.volume.lookup)
-            ok = (plan.opts.interpolation == "trilinear" and plan.grid.wrap == "clamp"
+            # Goss: at the flush only (unshaded, the TF's arrays alone; its classification's adjoint, written out
+            # there, holds the opacity weighting)
+            goss = (plan.opts.interpolation == "goss" and self.pre_direct and plan.opts.shading == "none"
+                    and inputs <= set(TF_ARRAYS))
+            ok = ((plan.opts.interpolation == "trilinear" or goss) and plan.grid.wrap == "clamp"
                   and plan.grid.filter == "trilinear" and hasattr(plan.classify, "rgba"))
             return inputs if ok else None
         return inputs if plan.opts.order == "post" else None

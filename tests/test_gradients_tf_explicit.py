@@ -132,6 +132,10 @@ CASES = {
     "pre termination, jitter, f=3": ({"tf": "linear", "tf_points": PTS_HARD, "order": "pre", "termination": 0.3,
                                       "jitter": True, "samples_per_voxel": 3.0}, False, 5),
     "pre K=64": ({"tf": "linear", "tf_points": "K64", "order": "pre"}, False, None),
+    "pre goss": ({"tf": "linear", "tf_points": PTS_HARD, "order": "pre", "interpolation": "goss"}, False, None),
+    "pre goss termination, jitter, f=3": ({"tf": "linear", "tf_points": PTS_HARD, "order": "pre",
+                                           "interpolation": "goss", "termination": 0.3, "jitter": True,
+                                           "samples_per_voxel": 3.0}, False, 5),
     "pre skipping (empty blocks)": ({"tf": "linear", "tf_points": PTS_HARD, "order": "pre"}, False, None),
     # rays that turn opaque and go on (T below float32's smallest normal: the one pass's P_i - Q is then the
     # float64 difference of nearly equal sums), and fog (opacities of 1e-4: T within 1e-2 of 1)
@@ -154,7 +158,7 @@ def _case(name):
 
 
 POST = [c for c in CASES if not c.startswith("pre")]
-PRE = [c for c in CASES if c.startswith("pre")]
+PRE = [c for c in CASES if c.startswith("pre") and "goss" not in c]  # Goss has no grid path (flush only)
 
 
 @pytest.mark.parametrize("name", [*CASES, "post hard points, no read-ahead",
@@ -371,3 +375,17 @@ def test_pre_direct_holds_no_grid_of_gradients(shading, monkeypatch):
     K = 6  # PTS_HARD
     padded = 4 * np.prod([n + 2 * PAD for n in (6, 7, 8)])  # _data's shape, padded on every side
     assert sizes == ([(padded, False)] if shading == "phong coefficients" else [(4 * K, True)])
+
+
+def test_goss_opacity_weighting_at_the_flush_is_seen(monkeypatch):
+    """Goss's grid holds P = c alpha: at the flush the colours' partials are P's times the voxel's alpha
+    and the opacities' take P's times the voxel's colour. Without them (the flush as trilinear's) both
+    gradients move far beyond the bound above (by more than 1e-2 of their largest entries)."""
+    integrator, light, seed = _case("pre goss")
+    data = _data(np.random.default_rng(2))
+    ad, _ = _render_grad(integrator, data, False)
+    original = adjoint_tf.voxel_segments
+    monkeypatch.setattr("rcq.renderer.voxel_segments", lambda *a, **k: (*original(*a, **k)[:4], None))
+    wrong, _ = _render_grad(integrator, data, True)
+    for which in (0, 1):
+        assert np.abs(wrong[which] - ad[which]).max() > 1e-2 * np.abs(ad[which]).max()

@@ -362,17 +362,22 @@ class TFAdjoint(_RunSums):
 
 
 # -- pre-classified (trilinear): the classified grid's gradient by cells ------------------------------------
-def explicit_pre_classifier(rgba: ChannelLookup):
+def explicit_pre_classifier(rgba: ChannelLookup, goss: bool = False):
     """The pre classifier (trilinear) on the classified grid ``rgba`` (detached here), with ``explicit(p, x,
-    V) -> (colour, alpha, (base, w, da))``: the sample's cell, its weights and ``da`` =
+    V) -> (colour, alpha, (base, w, da, inv))``: the sample's cell, its weights, ``da`` =
     :math:`\\partial(-\\ln(1-\\alpha))/\\partial\\alpha` (0 outside (0, 1), as Dr.Jit's clip in
-    :func:`~rcq.optics.opacity.neg_log1m` gives it). The same arithmetic as the primal's: the same bits."""
+    :func:`~rcq.optics.opacity.neg_log1m` gives it) and, with ``goss`` (the grid holds opacity-weighted
+    colours P: :math:`c = P/\\alpha`, :func:`rcq.volume.classify.pre_classifier`), :math:`1/\\alpha` (0 where
+    :math:`\\alpha = 0`), else None. The same arithmetic as the primal's: the same bits."""
     lookup = ChannelLookup(dr.detach(rgba.array), rgba.res, rgba.channels, rgba.wrap, rgba.filter)
 
     def explicit(p, x, V):
         (r, g, b, a), base, w = lookup.cell(p)
         da = dr.select((a > 0.0) & (a < 1.0), dr.rcp(1.0 - a), 0.0)
-        return mi.Color3f(r, g, b), a, (base, w, da)
+        if goss:
+            inv = dr.select(a > 0.0, dr.rcp(a), 0.0)
+            return mi.Color3f(r * inv, g * inv, b * inv), a, (base, w, da, inv)
+        return mi.Color3f(r, g, b), a, (base, w, da, None)
 
     def classify(p, x, V):
         c, a, _ = explicit(p, x, V)
@@ -428,9 +433,15 @@ class PreAdjoint(_RunSums):
             code = dr.gather(mi.UInt32, code_arr, base + off, active)
             k = code & SEGMENT_MASK
             part = list(part)
-            if len(self.direct) > 3:  # shaded: c' = c m + s
-                m = dr.gather(mi.Vector4f, self.direct[3], base + off, active)
-                part[:3] = [part[c] * m[c] for c in range(3)]
+            m, goss = self.direct[3:5]
+            if goss is not None:  # Goss: the grid holds P = c alpha: dP/dc = alpha, dP/dalpha = c = P / alpha
+                P = dr.gather(mi.Vector4f, goss, base + off, active)  # the voxel's (P, alpha), as classified
+                inv = dr.select(P[3] > 0.0, dr.rcp(P[3]), 0.0)  # alpha = 0: its bracket is 0 (below)
+                part[3] = part[3] + (part[0] * P[0] + part[1] * P[1] + part[2] * P[2]) * inv
+                part[:3] = [part[c] * P[3] for c in range(3)]
+            if m is not None:  # Phong's factor: c' = c m + s
+                mv = dr.gather(mi.Vector4f, m, base + off, active)
+                part[:3] = [part[c] * mv[c] for c in range(3)]
             gc = [dr.select((code & (1 << (24 + c))) != 0, part[c], 0.0) for c in range(4)]
             u = 1.0 - t
             for idx, wt in ((k, u), (dr.minimum(k + 1, K - 1), t)):
@@ -443,12 +454,18 @@ class PreAdjoint(_RunSums):
         inner = comp
 
         def step(state, tau, color, info):
-            base, w, da, r = info
+            base, w, da, inv, r = info
             acc = state.inner
             new = inner.step(acc, tau, color)
             w_tau, w_c = segment_weights(replay, acc, new, tau, color)
             ga = dr.select(tau <= TAU_MAX, w_tau, 0.0) * (da * r)
-            ch = (w_c.x, w_c.y, w_c.z, ga)
+            if inv is None:
+                ch = (w_c.x, w_c.y, w_c.z, ga)
+            else:  # Goss: c = P / alpha, so dL/dP = w_c / alpha and alpha takes - w_c . c / alpha besides
+                gP = w_c * inv
+                # (absolute, tests: the terms' magnitudes, each of the alpha's summed as such)
+                tail = dr.sum(dr.abs(gP * color)) if self.absolute else -dr.sum(gP * color)
+                ch = (gP.x, gP.y, gP.z, (dr.abs(ga) if self.absolute else ga) + tail)
             parts = [wk * c for wk in corner_weights(w) for c in ch]
             return self._add(state, new, base, parts)
 
@@ -459,7 +476,7 @@ class PreAdjoint(_RunSums):
 SEGMENT_MASK = (1 << 24) - 1
 
 
-def voxel_segments(grid, opts, tf, color, alpha, v=None, m=None):
+def voxel_segments(grid, opts, tf, color, alpha, v=None, m=None, goss=None):
     r"""``(t, code, K)`` per voxel of the padded grid (unshaded): the weight t of the voxel's value in its TF
     segment k, and ``code = k | b_r << 24 | b_g << 25 | b_b << 26 | b_a << 27`` with the brackets
     :math:`b = [0 < \hat c \le 1]` of :func:`classification_adjoint` (the derivative of the classification's
@@ -467,8 +484,12 @@ def voxel_segments(grid, opts, tf, color, alpha, v=None, m=None):
     flush (``direct``): the TF's gradient without the padded grid's (16 bytes per voxel) or the pass over
     every voxel that carries it afterwards. The same voxels and values as :func:`classification_adjoint`
     (``v``: the padded voxels' values, :func:`~rcq.volume.classify.voxel_values`, if the caller has them).
-    Shaded (Phong), ``m``: the voxels' shading factors (:func:`voxel_shading`), a fourth entry
-    ``(t, code, K, m)``: the colour's partial is :math:`m` times the bracket (:math:`c' = c\,m + s`)."""
+    Returns ``(t, code, K, m, goss)``: ``m`` the colour's factor per voxel, 4 per voxel (None: 1), shaded
+    (Phong) the voxels' shading factors given (:func:`voxel_shading`; :math:`c' = c\,m + s`); ``goss``
+    (unshaded; else None): the classified grid's array, which holds :math:`P = c\,\alpha` and
+    :math:`\alpha` per voxel, so that the flush takes :math:`\partial P/\partial c = \alpha` and
+    :math:`\partial P/\partial\alpha = c = P/\alpha` from the voxel it reads (with
+    :func:`~rcq.volume.classify.classify_voxels`' clips' brackets on c and alpha)."""
     if tf.points.shape[0] > SEGMENT_MASK + 1:
         raise ValueError(f"voxel_segments: at most {SEGMENT_MASK + 1} TF points (got {tf.points.shape[0]})")
     color, alpha = dr.detach(color), dr.detach(alpha)
@@ -478,8 +499,20 @@ def voxel_segments(grid, opts, tf, color, alpha, v=None, m=None):
     code = mi.UInt32(k)
     for c, raw in enumerate((raw_c.x, raw_c.y, raw_c.z, raw_a)):
         code |= dr.select((raw > 0.0) & (raw <= 1.0), mi.UInt32(1 << (24 + c)), mi.UInt32(0))
+    if goss is not None and m is not None:
+        raise ValueError("voxel_segments: Goss with shading keeps the classification's adjoint by AD")
     dr.eval(t, code)
-    return (t, code, tf.points.shape[0]) if m is None else (t, code, tf.points.shape[0], m)
+    return t, code, tf.points.shape[0], m, goss
+
+
+def _per_voxel(channels):
+    """Three per-voxel arrays as one of 4 per voxel (r, g, b, 0: one packet gather)."""
+    n = dr.width(channels[0])
+    flat = dr.zeros(mi.Float, 4 * n)
+    base = dr.arange(mi.UInt32, n) * 4
+    for c in range(3):
+        dr.scatter(flat, channels[c], base + c)
+    return flat
 
 
 def voxel_shading(grid, opts, lights, view, v=None, g=None, x=None):
@@ -489,10 +522,7 @@ def voxel_shading(grid, opts, lights, view, v=None, g=None, x=None):
         v, g, x = voxel_values(grid, opts, PAD)
     m, _ = blinn_phong_factors(g, mi.Vector3f(*view), x, lights, opts.phong)
     m = dr.detach(mi.Color3f(m))
-    flat = dr.zeros(mi.Float, 4 * dr.width(v))
-    base = dr.arange(mi.UInt32, dr.width(v)) * 4
-    for c in range(3):
-        dr.scatter(flat, m[c], base + c)
+    flat = _per_voxel([m[c] for c in range(3)])
     dr.eval(flat)
     return flat
 
