@@ -91,11 +91,14 @@ coefficients' share goes through AD: the shaded colour is computed with them
 attached (the TF's colour detached) and :math:`w_c\cdot c'` back-propagated
 per sample, as the AD path does for everything. Pre-classified (trilinear,
 clamped borders; :class:`PreAdjoint`), the replay gathers the classified
-grid's gradient per cell (its 8 corners' r, g, b, alpha in registers,
-scatter-added when the ray leaves the cell) and the classification carries it
-to the TF once per voxel (:func:`classification_adjoint`, unshaded; by AD with
-Phong and for the Phong coefficients). The rest (Goss,
-other borders, the grid's data, the medium's scale) keeps the AD path.
+grid's gradient per cell (its 8 corners' r, g, b, alpha in registers) and,
+with the TF's arrays alone asked, carries each corner's share through the
+voxel's classification to the TF's points when the ray leaves the cell
+(:attr:`PreAdjoint.direct`, :func:`voxel_segments`: unshaded, with Phong's
+factors, or Goss's opacity weighting unshaded); else (the Phong coefficients
+asked too) it scatter-adds the classified grid's gradient and the
+classification carries it by AD. The rest (Goss with Phong, other borders,
+the grid's data, the medium's scale) keeps the AD path.
 """
 
 from __future__ import annotations
