@@ -41,6 +41,13 @@ def cases(res: int):
     for shading in ("none", "phong"):
         out.append((f"mni pre {shading}: TF colours+opacities", lambda s=shading: load_scene(
             rcq.scenes.path("mni.xml"), res=str(res), shading=s, order="pre"), fit.tf_keys))
+
+    def goss():
+        scene = load_scene(rcq.scenes.path("mni.xml"), res=str(res), shading="none", order="pre")
+        scene.integrator().set_options(interpolation="goss")
+        return scene
+
+    out.append(("mni pre goss none: TF colours+opacities", goss, fit.tf_keys))
     out.append(("mni post phong: TF + Phong coefficients",
                 lambda: load_scene(rcq.scenes.path("mni.xml"), res=str(res), shading="phong"), phong))
     for shading in ("none", "phong"):
