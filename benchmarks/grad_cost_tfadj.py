@@ -14,12 +14,8 @@ that nothing else moved). Target (issue 17): gradient / forward <= 3.
 from __future__ import annotations
 
 import argparse
-import json
-import statistics
-import time
 
-import numpy as np
-from common import git_rev, gradient_timers, machine
+from common import save_rows, switch_gradients
 from grad_cost_scan import cases as scan_cases
 
 
@@ -45,6 +41,13 @@ def cases(res: int):
     for shading in ("none", "phong"):
         out.append((f"mni pre {shading}: TF colours+opacities", lambda s=shading: load_scene(
             rcq.scenes.path("mni.xml"), res=str(res), shading=s, order="pre"), fit.tf_keys))
+
+    def goss():
+        scene = load_scene(rcq.scenes.path("mni.xml"), res=str(res), shading="none", order="pre")
+        scene.integrator().set_options(interpolation="goss")
+        return scene
+
+    out.append(("mni pre goss none: TF colours+opacities", goss, fit.tf_keys))
     out.append(("mni post phong: TF + Phong coefficients",
                 lambda: load_scene(rcq.scenes.path("mni.xml"), res=str(res), shading="phong"), phong))
     for shading in ("none", "phong"):
@@ -52,58 +55,38 @@ def cases(res: int):
     return out
 
 
-def measure(make, keys_of, repeats: int) -> dict:
-    scene = make()
-    R = scene.integrator().renderer
-    forward, grad = gradient_timers(scene, keys_of(scene))
-
-    def gradient(explicit):
-        def run():
-            R.tf_explicit = explicit
-            return grad(arrays=True)
-        return run
-
-    explicit, ad = gradient(True), gradient(False)
-    forward()
-    g_ex, g_ad = explicit(), ad()  # warm-up: trace and compile each
-    diff = max(float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-30)) for a, b in zip(g_ex, g_ad, strict=True))
-    times = {"forward": [], "explicit": [], "ad": []}
-    for _ in range(repeats):
-        for name, fn in (("forward", forward), ("explicit", explicit), ("ad", ad)):
-            t0 = time.perf_counter()
-            fn()
-            times[name].append(time.perf_counter() - t0)
-    f = statistics.median(times["forward"])
-    e, a = statistics.median(times["explicit"]), statistics.median(times["ad"])
-    return {"forward_s": f, "explicit_s": e, "ad_s": a, "ratio_explicit": e / f, "ratio_ad": a / f,
-            "max_rel_diff_explicit_vs_ad": diff, "all": times}
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def switched_main(argv, doc: str, cases_of, switch: str, names, labels, default_json: str) -> int:
+    """A command-line benchmark of the renderer's ``switch`` on (``names[0]``, printed ``labels[0]``) against off,
+    over ``cases_of(res)`` (:func:`common.switch_gradients` per case); this one's and ``grad_one_pass.py``'s."""
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--only", default="", help="measure only the cases whose name contains this")
-    ap.add_argument("--json", default="results-tfadj.json")
+    ap.add_argument("--json", default=default_json)
     args = ap.parse_args(argv)
 
     import rcq
 
     rcq.set_variant("llvm_ad_rgb")
     rows = []
-    for name, make, keys_of in cases(args.res):
+    for name, make, keys_of in cases_of(args.res):
         if args.only not in name:
             continue
-        r = measure(make, keys_of, args.repeats)
+        scene = make()
+        r = switch_gradients(scene, keys_of(scene), switch, names, args.repeats)
         r["case"] = name
         rows.append(r)
-        print(f"{name:40s} forward {r['forward_s']:.4f} s; gradient explicit {r['explicit_s']:.4f} s "
-              f"({r['ratio_explicit']:.2f}x), AD {r['ad_s']:.4f} s ({r['ratio_ad']:.2f}x); "
-              f"max rel diff {r['max_rel_diff_explicit_vs_ad']:.1e}", flush=True)
-    with open(args.json, "w", encoding="utf-8") as fh:
-        json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "args": vars(args),
-                   "rows": rows}, fh, indent=1)
+        on, off = names
+        print(f"{name:40s} forward {r['forward_s']:.4f} s; gradient {labels[0]} {r[on + '_s']:.4f} s "
+              f"({r['ratio_' + on]:.2f}x), {labels[1]} {r[off + '_s']:.4f} s ({r['ratio_' + off]:.2f}x); "
+              f"max rel diff {r['max_rel_diff']:.1e}", flush=True)
+    save_rows(args.json, args, rows)
     return 0
+
+
+def main(argv=None) -> int:
+    return switched_main(argv, __doc__, cases, "tf_explicit", ("explicit", "ad"), ("explicit", "AD"),
+                         "results-tfadj.json")
 
 
 if __name__ == "__main__":
