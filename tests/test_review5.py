@@ -36,8 +36,8 @@ def test_pre_phong_gradient_of_the_second_sensor_is_its_images_derivative():
         assert np.abs(g[entries] - fd).max() < FD_TOL * np.abs(fd).max(), sensor
 
 
-@pytest.mark.parametrize("shading", ["none", "phong"])
-def test_a_tf_fit_reads_the_voxels_values_once(shading, monkeypatch):
+@pytest.mark.parametrize("shading, interpolation", [("none", "trilinear"), ("phong", "trilinear"), ("none", "goss")])
+def test_a_tf_fit_reads_the_voxels_values_once(shading, interpolation, monkeypatch):
     """``VolumeRenderer._padded_values`` keeps the padded voxels' values (and Phong factors) while the grid,
     lights, view and shading stay: a TF fit changes only the TF, so three gradients with three TFs read the
     voxels once. Its key held the whole classification key, the TF's points included, so every iteration of
@@ -47,7 +47,8 @@ def test_a_tf_fit_reads_the_voxels_values_once(shading, monkeypatch):
     calls = []
     real = rcq.renderer.voxel_values
     monkeypatch.setattr(rcq.renderer, "voxel_values", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
-    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "order": "pre", "shading": shading}, sun=True)
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "order": "pre", "shading": shading,
+                         "interpolation": interpolation}, sun=True)
     w = _weights(d)
     scene = mi.load_dict(d)
 
