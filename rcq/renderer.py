@@ -668,9 +668,11 @@ class VolumeRenderer:
         tf_inputs = self._tf_explicit_inputs(inputs, plan)
         rays = max(dr.width(ray.o), dr.width(ray.d))
         # the linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass")
+        # (the colours alone need no rows)
         one_pass = (tf_inputs is not None and plan.opts.order == "post" and self.tf_one_pass
                     and not self.tf_explicit_absolute
-                    and TFAdjoint.rows_bytes(plan.opts.tf.points.shape[0], rays) <= self.tf_one_pass_bytes)
+                    and ("tf_points_alpha" not in tf_inputs
+                         or TFAdjoint.rows_bytes(plan.opts.tf.points.shape[0], rays) <= self.tf_one_pass_bytes))
         with dr.suspend_grad():
             if one_pass:  # the colour is there (TF mode); the final state comes at the march's end
                 C, T, L_env, acc = True, None, self._environment_radiance(scene, ray, mi.Bool(True)), None
@@ -718,7 +720,7 @@ class VolumeRenderer:
                 tf = plan.opts.tf
                 replay.tf = TFAdjoint(tf.points.shape[0], drop=self.tf_explicit_drop,
                                       absolute=self.tf_explicit_absolute, one_pass=one_pass,
-                                      drop_q=self.tf_one_pass_drop_q)
+                                      drop_q=self.tf_one_pass_drop_q, alpha="tf_points_alpha" in tf_inputs)
                 lights, _ = self._lights_and_view(scene)
                 plan = dataclasses.replace(plan, classify=explicit_classifier(plan.grid, plan.opts, lights, tf._tf,
                                                                               tf._color, tf._alpha))

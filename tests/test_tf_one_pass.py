@@ -16,7 +16,7 @@ import pytest
 
 from rcq.march.adjoint_tf import TFAdjoint
 from tests.conftest import grid_scene
-from tests.test_gradients_tf_explicit import KEYS, _case, _data, _render_grad
+from tests.test_gradients_tf_explicit import EPS, KEYS, _case, _data, _render_grad
 
 
 @pytest.mark.parametrize("name", ["post hard points", "phong hard points", "jitter", "K=64", "pre"])
@@ -86,3 +86,33 @@ def test_leaving_out_the_final_state_is_detected(name):
     assert n > 100 and KEYS[1].endswith("alpha")
     assert np.abs(wrong[0] - good[0]).max() <= 1e-6 * np.abs(good[0]).max()
     assert np.abs(wrong[1] - good[1]).max() > 1e-2 * np.abs(good[1]).max()
+
+
+@pytest.mark.parametrize("name", ["post hard points", "phong hard points", "K=64"])
+def test_the_colours_alone_take_one_pass_without_rows(name, monkeypatch):
+    """With only the colours asked the one pass needs no rows (the colours' weight w_c is known as the march
+    goes): one march even where the rows would not fit, none allocated, and the colours' gradient within the
+    bound of tests/test_gradients_tf_explicit.py of the AD replay's (and that of the two keys asked together);
+    a colour partial left out is detected."""
+    integrator, light, seed = _case(name)
+    data = _data(np.random.default_rng(2))
+    keys = (KEYS[0],)
+    ad, n = _render_grad(integrator, data, False, keys=keys, light=light, jitter_seed=seed)
+    mag, _ = _render_grad(integrator, data, True, keys=keys, light=light, jitter_seed=seed, absolute=True)
+    monkeypatch.setattr("rcq.renderer.VolumeRenderer.tf_one_pass_bytes", 0)  # rows would not fit
+    made = []
+    original = TFAdjoint.wrap
+
+    def spy(self, acc):
+        out = original(self, acc)
+        made.append(getattr(self, "rows", None))
+        return out
+
+    monkeypatch.setattr(TFAdjoint, "wrap", spy)
+    count = []
+    ex, _ = _render_grad(integrator, data, True, keys=keys, light=light, jitter_seed=seed, count=count)
+    assert len(count) == 1 and made == [None]
+    err = np.abs(ex[0] - ad[0])
+    assert np.abs(ad[0]).max() > 1e-3 and np.all(err <= (10 + 2 * n) * EPS * mag[0] + 1e-30), err.max()
+    wrong, _ = _render_grad(integrator, data, True, keys=keys, light=light, jitter_seed=seed, drop=4)
+    assert np.abs(wrong[0] - ad[0]).max() > 1e-2 * np.abs(ad[0]).max()

@@ -161,11 +161,13 @@ class _RunSums:
     def compositor(self, comp):
         return _TFCompositor(comp)
 
-    def _add(self, state, new, key, parts):
+    def _add(self, state, new, key, parts, drop=None):
         """The next loop state: the sample's ``parts`` added to the run's sums while ``key`` stays the same,
-        the sums flushed and restarted where it changes (``drop``, ``absolute``: the tests' hooks)."""
-        if self.drop is not None:
-            parts[self.drop] = mi.Float(0.0)
+        the sums flushed and restarted where it changes (``drop``, default :attr:`drop`, and ``absolute``: the
+        tests' hooks)."""
+        drop = self.drop if drop is None else drop
+        if drop is not None and drop >= 0:
+            parts[drop] = mi.Float(0.0)
         if self.absolute:
             parts = [dr.abs(pj) for pj in parts]
         same = key == state.key
@@ -243,7 +245,7 @@ class TFAdjoint(_RunSums):
     PARTS = 8
 
     def __init__(self, K: int, drop: int | None = None, absolute: bool = False, one_pass: bool = False,
-                 drop_q: bool = False):
+                 drop_q: bool = False, alpha: bool = True):
         self.K = K
         #: tests only: sum the terms' magnitudes instead (the scale of a tolerance)
         self.absolute = absolute
@@ -256,7 +258,9 @@ class TFAdjoint(_RunSums):
             raise ValueError("TFAdjoint: the terms' magnitudes are the two-pass adjoint's (absolute=True)")
         #: tests only (one pass): the final state's share Q left out
         self.drop_q = drop_q
-        self.PARTS = 10 if one_pass else 8
+        #: the opacities' gradient wanted (one pass without it: no rows, the colours' weights need none)
+        self.alpha = alpha
+        self.PARTS = (10 if alpha else 6) if one_pass else 8
 
     @staticmethod
     def rows_bytes(K: int, rays: int) -> int:
@@ -269,13 +273,14 @@ class TFAdjoint(_RunSums):
         n = dr.width(acc.tau)
         F64 = dr.float64_array_t(mi.Float)
         self.n, self.ray = n, dr.arange(mi.UInt32, n)
-        self.rows = dr.zeros(F64, 2 * self.K * n)  # (U, V) of point k and ray r at 2 (k n + r)
-        g = [dr.zeros(F64 if j in (3, 7, 8, 9) else mi.Float, n) for j in range(10)]
+        # (U, V) of point k and ray r at 2 (k n + r)
+        self.rows = dr.zeros(F64, 2 * self.K * n) if self.alpha else None
+        g = [dr.zeros(F64 if j in (3, 7, 8, 9) and self.alpha else mi.Float, n) for j in range(self.PARTS)]
         return OnePassState(acc, dr.full(mi.UInt32, NO_SEGMENT, n), tuple(g), dr.zeros(F64, n))
 
     def unwrap(self, state):
         acc = super().unwrap(state)
-        if self.one_pass:  # the opacities' share: sum over rays of U - Q V, per point
+        if self.one_pass and self.alpha:  # the opacities' share: sum over rays of U - Q V, per point
             F64 = dr.float64_array_t(mi.Float)
             Q = F64(0.0) if self.drop_q else state.D + F64(self.replay.dT) * F64(acc.transmittance())
             dr.eval(Q, self.rows)  # the loop's outputs and its scatters in one kernel
@@ -299,6 +304,10 @@ class TFAdjoint(_RunSums):
         if not self.one_pass:
             for idx, part in ((k, g[:4]), (k1, g[4:])):
                 dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*part), idx, active, mode=mode)
+            return
+        if not self.alpha:  # the colours alone (see _one_pass_stepper)
+            for idx, col in ((k, g[:3]), (k1, g[3:6])):
+                dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*col, 0.0), idx, active, mode=mode)
             return
         for idx, col, U, V in ((k, g[:3], g[3], g[8]), (k1, g[4:7], g[7], g[9])):
             dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*col, 0.0), idx, active, mode=mode)
@@ -344,16 +353,20 @@ class TFAdjoint(_RunSums):
             color = dr.detach(color_ad)
             new = comp.step(acc, tau, color)
             w_c = colour_weight(replay, acc, tau)
-            D = state.D  # delta C . C_{<= i}: this segment's colour added (drop_rest, tests: R_i = 0)
-            if not replay.drop_rest:
-                D = D + F64(dr.sum(w_c * color))
-            P = D + F64(dr.sum(replay.dC * (new.transmittance() * color)))
             with dr.resume_grad():  # the Phong coefficients asked too: their share through AD
                 if dr.grad_enabled(color_ad):
                     dr.backward_from(dr.sum(w_c * color_ad))
             gc = w_c * dc
-            q = F64(dr.select(tau <= TAU_MAX, da * r, 0.0))
             u = 1.0 - t
+            if not self.alpha:  # the colours alone: their weight w_c is all (no opacity sums, no rows)
+                drop = {0: 0, 1: 1, 2: 2, 4: 3, 5: 4, 6: 5}.get(self.drop, -1)  # the tests' index, 6 parts
+                out = self._add(state, new, k, [gc.x * u, gc.y * u, gc.z * u, gc.x * t, gc.y * t, gc.z * t], drop)
+                return OnePassState(out.inner, out.key, out.g, state.D)
+            D = state.D  # delta C . C_{<= i}: this segment's colour added (drop_rest, tests: R_i = 0)
+            if not replay.drop_rest:
+                D = D + F64(dr.sum(w_c * color))
+            P = D + F64(dr.sum(replay.dC * (new.transmittance() * color)))
+            q = F64(dr.select(tau <= TAU_MAX, da * r, 0.0))
             qu, qt = q * F64(u), q * F64(t)
             parts = [gc.x * u, gc.y * u, gc.z * u, P * qu, gc.x * t, gc.y * t, gc.z * t, P * qt, qu, qt]
             if self.drop in (3, 7):  # tests: an opacity partial left out is its U and V
