@@ -674,13 +674,14 @@ class VolumeRenderer:
                     and ("tf_points_alpha" not in tf_inputs
                          or TFAdjoint.rows_bytes(plan.opts.tf.points.shape[0], rays) <= self.tf_one_pass_bytes))
         with dr.suspend_grad():
-            if one_pass:  # the colour is there (TF mode); the final state comes at the march's end
-                C, T, L_env, acc = True, None, self._environment_radiance(scene, ray, mi.Bool(True)), None
+            if one_pass:  # TF mode (a colour); the final state comes at the replay's end
+                colour, T, acc = True, None, None
+                L_env = self._environment_radiance(scene, ray, mi.Bool(True))
             else:
                 C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
                                             None if sampler is None else sampler.clone(),
                                             plan=plan if primal is None else primal, keep=keep)
-                acc = keep["acc"]
+                colour, acc = C is not None, keep["acc"]
             # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T)
             n = max(dr.width(ray.o), dr.width(ray.d), dr.width(dL))  # an orthographic camera's d is one value
             with dr.resume_grad():
@@ -695,12 +696,12 @@ class VolumeRenderer:
             if d_opacity is not None:
                 dT = dT - d_opacity
             dr.eval(acc, T, dC, dT)
-            replay = Replay(None if C is None else dC, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
+            replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
                             T, drop_rest=drop_rest)
             attached = plan.grid.lookup
             # TF mode by cells: post-classified by a linear TF of the value alone (its slopes: the explicit
             # derivative; a gradient stencil, Phong's, stays with AD)
-            tf_cells = (self.tf_by_cells and C is not None and plan.opts.order == "post"
+            tf_cells = (self.tf_by_cells and colour and plan.opts.order == "post"
                         and not plan.opts.needs_gradient and getattr(plan.classify, "with_slopes", None) is not None)
             rgba = None
             if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
@@ -724,7 +725,7 @@ class VolumeRenderer:
                 lights, _ = self._lights_and_view(scene)
                 plan = dataclasses.replace(plan, classify=explicit_classifier(plan.grid, plan.opts, lights, tf._tf,
                                                                               tf._color, tf._alpha))
-            elif self.by_cells and (C is None or tf_cells) and set(inputs) == {"sigma_t.data"} \
+            elif self.by_cells and (not colour or tf_cells) and set(inputs) == {"sigma_t.data"} \
                     and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
                 # physical absorption or TF mode: the explicit adjoint, gathered per cell (Replay.by_cells), from
                 # the detached lookup (the same float32 values, padded the same way)
