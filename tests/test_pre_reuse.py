@@ -52,17 +52,22 @@ def _gradient(scene, params, w):
     return g
 
 
-@pytest.fixture
-def count_classifications(monkeypatch):
+def _count_calls(monkeypatch, name: str) -> list:
+    """A list that grows by one at each call of ``rcq.renderer.<name>``."""
     calls = []
-    original = renderer_module.classified_lookup
+    original = getattr(renderer_module, name)
 
     def counted(*args, **kwargs):
         calls.append(1)
         return original(*args, **kwargs)
 
-    monkeypatch.setattr(renderer_module, "classified_lookup", counted)
+    monkeypatch.setattr(renderer_module, name, counted)
     return calls
+
+
+@pytest.fixture
+def count_classifications(monkeypatch):
+    return _count_calls(monkeypatch, "classified_lookup")
 
 
 @pytest.mark.parametrize("extra", [{}, {"termination": 0.2, "jitter": True}, {"empty_space_skipping": False},
@@ -132,14 +137,7 @@ def test_the_forward_skip_flags_serve_the_gradient_and_are_not_rebuilt(monkeypat
     pre-classified gradient's rule is the forward's, rcq.march.skip "Gradients"): empty_blocks runs for the
     first render only, not per gradient (it reads the classified grid's opacities back to the host: 0.1 s
     per gradient on MNI at 256^2 before). Afresh (reuse off) the gradient builds its own."""
-    calls = []
-    original = renderer_module.empty_blocks
-
-    def counted(*args, **kwargs):
-        calls.append(1)
-        return original(*args, **kwargs)
-
-    monkeypatch.setattr(renderer_module, "empty_blocks", counted)
+    calls = _count_calls(monkeypatch, "empty_blocks")
     w = mi.TensorXf(np.random.default_rng(2).uniform(-1, 1, (14, 16, 3)).astype(np.float32))
     scene, params = _scene(True)
     assert scene.integrator().renderer.plan(scene).skipper is not None  # the scene skips
