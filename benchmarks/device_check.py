@@ -253,6 +253,13 @@ def _tf_gradient(variant: str, data, res: int, explicit: bool, one_pass: bool = 
     return np.concatenate([np.array(dr.grad(params[k])).ravel() for k in keys])
 
 
+def _record(out, passed: bool, fields: dict, line: str) -> bool:
+    """One check: its fields and verdict into ``out["checks"]``, its line printed with ok or FAILED."""
+    out["checks"].append({**fields, "passed": passed})
+    print(f"{line} {'ok' if passed else 'FAILED'}", flush=True)
+    return passed
+
+
 def scene_of(frame):
     return frame.scene
 
@@ -365,44 +372,36 @@ def main(argv=None) -> int:
         _, _, _, img = _render(args.variant, small, 32, **integ)
         err = float(abs(img - ref).max())
         passed = err < 5e-5 or (integ.get("accumulation_bits") and err <= 2.0 ** -12 + 5e-5)
-        ok &= bool(passed)
-        out["checks"].append({"options": integ, "max_abs_vs_llvm": err, "passed": bool(passed)})
-        print(f"{args.variant} against llvm_ad_rgb, {integ}: max |difference| {err:.2e} "
-              f"{'ok' if passed else 'FAILED'}", flush=True)
+        ok &= _record(out, bool(passed), {"options": integ, "max_abs_vs_llvm": err},
+                      f"{args.variant} against llvm_ad_rgb, {integ}: max |difference| {err:.2e}")
 
     for name, build in _feature_scenes(small).items():
         err = float(abs(_render_built(args.variant, build) - _render_built("llvm_ad_rgb", build)).max())
         passed = err < 5e-5
-        ok &= passed
-        out["checks"].append({"scene": name, "max_abs_vs_llvm": err, "passed": passed})
-        print(f"{args.variant} against llvm_ad_rgb, {name}: max |difference| {err:.2e} "
-              f"{'ok' if passed else 'FAILED'}", flush=True)
+        ok &= _record(out, bool(passed), {"scene": name, "max_abs_vs_llvm": err},
+                      f"{args.variant} against llvm_ad_rgb, {name}: max |difference| {err:.2e}")
     ok &= _check_packed(args.variant, out)
 
     ref, got = _scatter_mean("llvm_ad_rgb", small), _scatter_mean(args.variant, small)
     passed = bool(abs(got - ref) <= 0.02 * abs(ref))  # NaN fails
-    ok &= passed
-    out["checks"].append({"options": "physical, env scattering, sphere medium", "mean_llvm": ref,
-                          "mean_variant": got, "passed": passed})
-    print(f"{args.variant} against llvm_ad_rgb, environment scattering in a sphere: image mean {got:.5f} vs "
-          f"{ref:.5f} {'ok' if passed else 'FAILED'}", flush=True)
+    ok &= _record(out, bool(passed), {"options": "physical, env scattering, sphere medium",
+                   "mean_llvm": ref, "mean_variant": got},
+                  f"{args.variant} against llvm_ad_rgb, environment scattering in a sphere: image mean {got:.5f} vs "
+                  f"{ref:.5f}")
     ref, got = _two_volume_scatter_mean("llvm_ad_rgb", small), _two_volume_scatter_mean(args.variant, small)
     passed = bool(abs(got - ref) <= 0.02 * abs(ref))  # NaN fails
-    ok &= passed
-    out["checks"].append({"options": "physical, two scattering volumes, sun and sky", "mean_llvm": ref,
-                          "mean_variant": got, "passed": passed})
-    print(f"{args.variant} against llvm_ad_rgb, two scattering volumes: image mean {got:.5f} vs "
-          f"{ref:.5f} {'ok' if passed else 'FAILED'}", flush=True)
+    ok &= _record(out, bool(passed), {"options": "physical, two scattering volumes, sun and sky",
+                   "mean_llvm": ref, "mean_variant": got},
+                  f"{args.variant} against llvm_ad_rgb, two scattering volumes: image mean {got:.5f} vs "
+                  f"{ref:.5f}")
     # Gradients (issue 17): the replay's scatter-adds are atomics on the GPU; the same gradient as on the CPU.
     for integ in ({"order": "post"}, {"order": "pre", "interpolation": "goss"}):
         ref, _, _ = _gradient("llvm_ad_rgb", small, 32, **integ)
         g, _, _ = _gradient(args.variant, small, 32, **integ)
         err = float(abs(g - ref).max() / abs(ref).max())
         passed = err < 1e-4
-        ok &= passed
-        out["checks"].append({"gradient": integ, "max_rel_vs_llvm": err, "passed": passed})
-        print(f"{args.variant} gradient against llvm_ad_rgb, {integ}: max |difference| / max |g| {err:.2e} "
-              f"{'ok' if passed else 'FAILED'}", flush=True)
+        ok &= _record(out, bool(passed), {"gradient": integ, "max_rel_vs_llvm": err},
+                      f"{args.variant} gradient against llvm_ad_rgb, {integ}: max |difference| / max |g| {err:.2e}")
     # The TF's explicit adjoint (issue 17, rcq.march.adjoint_tf): its scatter-adds are atomics on the GPU
     # (Auto); against the AD replay on the device, and against the CPU's
     for integ in ({"order": "post"}, {"order": "post", "shading": "phong"}, {"order": "pre"}):
@@ -412,19 +411,15 @@ def main(argv=None) -> int:
         err = float(abs(ex - ad).max() / abs(ad).max())
         err_cpu = float(abs(ex - ref).max() / abs(ref).max())
         passed = err < 1e-4 and err_cpu < 1e-4
-        ok &= passed
-        out["checks"].append({"tf_explicit": integ, "max_rel_vs_ad": err, "max_rel_vs_llvm": err_cpu,
-                              "passed": passed})
-        print(f"{args.variant} explicit TF gradient, {integ}: against AD {err:.2e}, against llvm_ad_rgb "
-              f"{err_cpu:.2e} {'ok' if passed else 'FAILED'}", flush=True)
+        ok &= _record(out, bool(passed), {"tf_explicit": integ, "max_rel_vs_ad": err, "max_rel_vs_llvm": err_cpu},
+                      f"{args.variant} explicit TF gradient, {integ}: against AD {err:.2e}, against llvm_ad_rgb "
+                      f"{err_cpu:.2e}")
         if integ["order"] == "post":  # the one pass (float64 rows, NoConflicts scatters) against two passes
             two = _tf_gradient(args.variant, small, 32, True, one_pass=False, **integ)
             err = float(abs(ex - two).max() / abs(two).max())
             passed = err < 1e-4
-            ok &= passed
-            out["checks"].append({"tf_one_pass": integ, "max_rel_vs_two_pass": err, "passed": passed})
-            print(f"{args.variant} explicit TF gradient in one pass, {integ}: against two passes {err:.2e} "
-                  f"{'ok' if passed else 'FAILED'}", flush=True)
+            ok &= _record(out, bool(passed), {"tf_one_pass": integ, "max_rel_vs_two_pass": err},
+                          f"{args.variant} explicit TF gradient in one pass, {integ}: against two passes {err:.2e}")
     # Gradients keep empty-space skipping where it is exact (rcq.march.skip.empty_blocks, "Gradients"): on the
     # device too the gradient with skipping is the one without (the same terms; atomics add them in any order)
     for integ in ({"order": "post"}, {"order": "pre"}):
@@ -432,10 +427,9 @@ def main(argv=None) -> int:
         off, _, _ = _gradient(args.variant, small, 32, empty_space_skipping=False, **integ)
         err = float(abs(on - off).max() / abs(off).max())
         passed = err < 1e-5
-        ok &= passed
-        out["checks"].append({"gradient_skipping": integ, "max_rel_vs_no_skipping": err, "passed": passed})
-        print(f"{args.variant} gradient with skipping against without, {integ}: max |difference| / max |g| "
-              f"{err:.2e} {'ok' if passed else 'FAILED'}", flush=True)
+        ok &= _record(out, bool(passed), {"gradient_skipping": integ, "max_rel_vs_no_skipping": err},
+                      f"{args.variant} gradient with skipping against without, {integ}: max |difference| / max |g| "
+                      f"{err:.2e}")
     # Physical absorption's replay by cells (issue 17, celladj): the packet flush (Auto, atomics on the GPU)
     # and the scalar one against the CPU's replay through AD
     ref = _absorb_gradient("llvm_ad_rgb", "ad")
@@ -443,10 +437,9 @@ def main(argv=None) -> int:
         g = _absorb_gradient(args.variant, mode)
         err = float(abs(g - ref).max() / abs(ref).max())
         passed = err < 1e-4
-        ok &= passed
-        out["checks"].append({"absorb_gradient_by_cells": mode, "max_rel_vs_llvm_ad": err, "passed": passed})
-        print(f"{args.variant} absorb gradient by cells ({mode} flush) against llvm_ad_rgb through AD: "
-              f"max |difference| / max |g| {err:.2e} {'ok' if passed else 'FAILED'}", flush=True)
+        ok &= _record(out, bool(passed), {"absorb_gradient_by_cells": mode, "max_rel_vs_llvm_ad": err},
+                      f"{args.variant} absorb gradient by cells ({mode} flush) against llvm_ad_rgb through AD: "
+                      f"max |difference| / max |g| {err:.2e}")
     gn, gres = (64, 128) if args.quick else (256, 512)
     _, t_fwd, t_grad = _gradient(args.variant, sphere_density(gn), gres)
     out["timings"].append({"gradient_grid": gn, "image": gres, "forward_s": t_fwd, "image_and_gradient_s": t_grad,
