@@ -118,11 +118,12 @@ def save_rows(path, args, rows, **extra) -> None:
                      "args": vars(args), **extra, "rows": rows})
 
 
-def switch_gradients(scene, keys, switch: str, names, repeats: int) -> dict:
+def switch_gradients(scene, keys, switch, names, repeats: int) -> dict:
     """A forward render and the gradient of :func:`gradient_timers` with the renderer's boolean ``switch``
-    on (``names[0]``) and off (``names[1]``), alternated ``repeats`` times in one process after a warm-up of
-    each: medians (``forward_s``, ``<name>_s``), ratios to the forward render (``ratio_<name>``) and the largest
-    difference of the two gradients relative to the second's largest entry (``max_rel_diff``)."""
+    (or ``switch(renderer, on)``, a callable that sets it) on (``names[0]``) and off (``names[1]``),
+    alternated ``repeats`` times in one process after a warm-up of each: medians (``forward_s``,
+    ``<name>_s``), ratios to the forward render (``ratio_<name>``) and the largest difference of the two
+    gradients relative to the second's largest entry (``max_rel_diff``)."""
     import numpy as np
 
     R = scene.integrator().renderer
@@ -130,7 +131,10 @@ def switch_gradients(scene, keys, switch: str, names, repeats: int) -> dict:
 
     def gradient(on):
         def run():
-            setattr(R, switch, on)
+            if callable(switch):  # switch(renderer, on) sets it
+                switch(R, on)
+            else:
+                setattr(R, switch, on)
             return grad(arrays=True)
         return run
 

@@ -55,7 +55,7 @@ def cases(res: int):
     return out
 
 
-def switched_main(argv, doc: str, cases_of, switch: str, names, labels, default_json: str) -> int:
+def switched_main(argv, doc: str, cases_of, switch, names, labels, default_json: str) -> int:
     """A command-line benchmark of the renderer's ``switch`` on (``names[0]``, printed ``labels[0]``) against off,
     over ``cases_of(res)`` (:func:`common.switch_gradients` per case); this one's and ``grad_one_pass.py``'s."""
     ap = argparse.ArgumentParser(description=doc.split("\n")[0])

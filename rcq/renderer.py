@@ -255,6 +255,8 @@ class VolumeRenderer:
         self._box_path = True
         self.caches = {name: Cache() for name in CACHES}
         self._volume_caches = [self.caches]
+        #: physical mode's skip flags for gradients (their own rule: rcq.march.skip, "Gradients")
+        self._gradient_skip = Cache()
         #: When True, each render keeps the per-ray sample counts in
         #: ``last_steps`` (evaluated with the image, in the same kernel).
         self.count_samples = False
@@ -307,6 +309,7 @@ class VolumeRenderer:
             for caches in self._volume_caches:
                 for cache in caches.values():
                     cache.clear()
+            self._gradient_skip.clear()
             grids = find_grids(scene, self.options.data_format, previous)
             self._check_volume_tf(grids)
             self._volume_caches = [self.caches] + [{name: Cache() for name in CACHES} for _ in grids[1:]]
@@ -548,7 +551,12 @@ class VolumeRenderer:
             agrid = dataclasses.replace(grid, lookup=lookup, scale_ad=scale_ad)
             aopts = _AttachedOptions(opts, inputs)
             lights, view = self._lights_and_view(scene)
-            caches = None
+            # the skip flags from the forward's cache where the gradient's rule is the forward's (TF modes,
+            # rcq.march.skip "Gradients": its key holds the options and the grid's scale), else from the
+            # gradients' own (physical mode keeps the blocks whose data are positive); the rest afresh
+            caches = {name: Cache() for name in CACHES}
+            if self.gradient_skip_cache:
+                caches["skip"] = self.caches["skip"] if opts.tf is not None else self._gradient_skip
             if classified is not None:
                 # the forward's caches (its skip flags: pre-classified, the gradient's rule is the forward's,
                 # rcq.march.skip "Gradients", on the same classified values), the classified grid given
@@ -784,6 +792,9 @@ class VolumeRenderer:
     #: replay's flush, per corner voxel to its TF points (:class:`rcq.march.adjoint_tf.PreAdjoint`, ``direct``);
     #: False: the padded classified grid's gradient first, then a pass over every voxel
     pre_direct = True
+    #: the gradient plan's skip flags from a cache (the forward's in TF modes, the gradients' own in physical
+    #: mode; :meth:`gradient_plan`); False: built per gradient
+    gradient_skip_cache = True
     #: post-classified, the explicit TF adjoint in one pass, without the primal march before it
     #: (:mod:`rcq.march.adjoint_tf`, "One pass"); False: a primal march, then the replay
     tf_one_pass = True

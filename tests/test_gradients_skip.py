@@ -212,3 +212,46 @@ def test_the_clip_derivative_at_its_bound_is_zero():
     dr.enable_grad(v)
     dr.backward(dr.maximum(v * 1.0, 0.0))
     assert np.array(dr.grad(v)).tolist() == [0.0, 0.0, 1.0]
+
+
+def _fresh_gradient(scene, **kw):
+    """:func:`_gradient` with the data's gradient zeroed first (it accumulates on the same tensor)."""
+    params = mi.traverse(scene)
+    if dr.grad_enabled(params[DATA]):
+        dr.set_grad(params[DATA], 0)
+    return _gradient(scene, DATA, True, **kw)
+
+
+@pytest.mark.parametrize("integrator", [TF, {}], ids=["post TF", "physical"])
+def test_the_gradients_skip_flags_are_built_once_and_follow_the_data(integrator, monkeypatch):
+    """The gradient plan's skip flags come from a cache: in TF mode the forward's (the gradient's rule is the
+    forward's), in physical mode the gradients' own (they keep the blocks of positive data), so that
+    ``empty_blocks`` (a host pass over the block bounds; 3.6 ms of a 79 ms gradient with a 64-point TF on
+    the MNI scan at 256^2) does not run per gradient. New data clears both: the gradient on the changed data
+    equals a fresh scene's there, and the flags of the data before (which skip a block that is no longer
+    empty) would not give it."""
+    import rcq.renderer as renderer_module
+
+    calls = []
+    original = renderer_module.empty_blocks
+    monkeypatch.setattr(renderer_module, "empty_blocks", lambda *a, **k: calls.append(1) or original(*a, **k))
+    tf = "tf" in integrator
+    scene = _scene(integrator, tf=tf)
+    with dr.suspend_grad():
+        mi.render(scene)
+    assert len(calls) == 1
+    g = [_fresh_gradient(scene) for _ in range(3)]
+    assert len(calls) == (1 if tf else 2)
+    old_plan = g[0][1]
+    assert all(np.abs(g[0][0] - gi[0]).max() <= RTOL * np.abs(g[0][0]).max() for gi in g)
+    new = _data(np.random.default_rng(5), tf)
+    new[24:, 24:, 24:] = 0.6  # an empty corner block filled
+    for sc in (scene, fresh_scene := _scene(integrator, tf=tf)):
+        params = mi.traverse(sc)
+        params[DATA] = mi.TensorXf(new[..., None])
+        params.update()
+    changed, _ = _fresh_gradient(scene)
+    fresh, _ = _fresh_gradient(fresh_scene)
+    assert np.abs(changed - fresh).max() <= RTOL * np.abs(fresh).max()
+    stale, _ = _fresh_gradient(fresh_scene, wrong_skipper=lambda p: old_plan.skipper)
+    assert np.abs(stale - fresh).max() > 1e-3 * np.abs(fresh).max()

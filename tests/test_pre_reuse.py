@@ -136,7 +136,9 @@ def test_the_forward_skip_flags_serve_the_gradient_and_are_not_rebuilt(monkeypat
     """Reusing the forward's classified grid, the gradient takes the forward's empty-block flags too (the
     pre-classified gradient's rule is the forward's, rcq.march.skip "Gradients"): empty_blocks runs for the
     first render only, not per gradient (it reads the classified grid's opacities back to the host: 0.1 s
-    per gradient on MNI at 256^2 before). Afresh (reuse off) the gradient builds its own."""
+    per gradient on MNI at 256^2 before). Classified afresh (reuse off), the gradient takes the forward's
+    flags too (in TF modes the gradient's rule is the forward's; tests/test_gradients_skip.py checks that
+    the flags give the gradient without skipping), and its gradient is the reused one's."""
     calls = _count_calls(monkeypatch, "empty_blocks")
     w = mi.TensorXf(np.random.default_rng(2).uniform(-1, 1, (14, 16, 3)).astype(np.float32))
     scene, params = _scene(True)
@@ -148,5 +150,6 @@ def test_the_forward_skip_flags_serve_the_gradient_and_are_not_rebuilt(monkeypat
     old, p_old = _scene(False)
     old.integrator().renderer.plan(old)
     calls.clear()
-    _gradient(old, p_old, w)
-    assert len(calls) == 1
+    g_old = _gradient(old, p_old, w)
+    assert calls == []
+    assert np.abs(g_old - g[0]).max() <= 1e-5 * np.abs(g[0]).max()

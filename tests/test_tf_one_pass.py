@@ -116,3 +116,32 @@ def test_the_colours_alone_take_one_pass_without_rows(name, monkeypatch):
     assert np.abs(ad[0]).max() > 1e-3 and np.all(err <= (10 + 2 * n) * EPS * mag[0] + 1e-30), err.max()
     wrong, _ = _render_grad(integrator, data, True, keys=keys, light=light, jitter_seed=seed, drop=4)
     assert np.abs(wrong[0] - ad[0]).max() > 1e-2 * np.abs(ad[0]).max()
+
+
+@pytest.mark.parametrize("name", ["post hard points", "near-opaque, no termination", "jitter", "K=64 phong"])
+def test_masked_rows_are_the_zeroed_rows_and_unwritten_rows_are_never_read(name, monkeypatch):
+    """From ``TFAdjoint.MASKED_FROM`` to ``MASKED_ROWS`` points (here from 1) the rows are not zeroed: a ray
+    stores a row where its mask says it writes it first and adds after, and the sum over rays reads only the
+    rows the ray wrote. So the opacities' gradient is the zeroed rows' bit for bit (the same adds in the same
+    order; an unwritten row added 0 - Q 0 = 0 there), and stays so with every row filled with NaN before the
+    march (nothing unwritten is read); the same NaN rows under the zeroed path (which adds to what the rows
+    hold) give NaN, so the fill is seen. The colours' entries go by scatter-adds whose order may vary: 1e-6 of
+    the largest."""
+    integrator, light, seed = _case(name)
+    data = _data(np.random.default_rng(2))
+    monkeypatch.setattr(TFAdjoint, "MASKED_FROM", 1)  # the mask for every K up to MASKED_ROWS
+    masked, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
+    nan_rows = lambda self, F64, size: dr.full(F64, float("nan"), size)  # noqa: E731
+    with monkeypatch.context() as m:
+        m.setattr(TFAdjoint, "_new_rows", nan_rows)
+        masked_nan, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
+        m.setattr(TFAdjoint, "MASKED_ROWS", 0)
+        zeroed_nan, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
+    monkeypatch.setattr(TFAdjoint, "MASKED_ROWS", 0)
+    zeroed, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
+    assert np.abs(zeroed[1]).max() > 1e-3 and np.all(np.isfinite(masked[1]))
+    np.testing.assert_array_equal(masked[1], zeroed[1])
+    np.testing.assert_array_equal(masked_nan[1], masked[1])
+    assert np.isnan(zeroed_nan[1]).any()
+    for g in (masked[0], masked_nan[0]):
+        assert np.abs(g - zeroed[0]).max() <= 1e-6 * np.abs(zeroed[0]).max()

@@ -131,9 +131,11 @@ class RunState:
 
 @dataclass
 class OnePassState(RunState):
-    r""":class:`RunState` and, in one pass, :math:`D_i = \delta C\cdot C_{\le i}` summed in float64."""
+    r""":class:`RunState` and, in one pass, :math:`D_i = \delta C\cdot C_{\le i}` summed in float64 and
+    the ray's mask of the TF points whose rows it has written (``UInt64``, K <= 64; else None)."""
 
     D: object = None
+    touched: object = None
 
 
 class _RunSums:
@@ -161,19 +163,19 @@ class _RunSums:
     def compositor(self, comp):
         return _TFCompositor(comp)
 
-    def _add(self, state, new, key, parts, drop=None):
+    def _add(self, state, new, key, parts, drop=None, touched=None):
         """The next loop state: the sample's ``parts`` added to the run's sums while ``key`` stays the same,
         the sums flushed and restarted where it changes (``drop``, default :attr:`drop`, and ``absolute``: the
-        tests' hooks)."""
+        tests' hooks). With ``touched`` (the one pass's mask of written rows), ``(state, touched)``."""
         drop = self.drop if drop is None else drop
         if drop is not None and drop >= 0:
             parts[drop] = mi.Float(0.0)
         if self.absolute:
             parts = [dr.abs(pj) for pj in parts]
         same = key == state.key
-        self._flush(state.key, state.g, ~same & (state.key != NO_SEGMENT))
+        flushed = self._flush(state.key, state.g, ~same & (state.key != NO_SEGMENT), touched)
         g = tuple(dr.select(same, gj, 0.0) + pj for gj, pj in zip(state.g, parts, strict=True))
-        return RunState(new, key, g)
+        return RunState(new, key, g) if touched is None else (RunState(new, key, g), flushed)
 
 
 def _color_alpha(grad, K: int):
@@ -267,28 +269,62 @@ class TFAdjoint(_RunSums):
         """The one-pass adjoint's per-ray rows (two float64 per ray and point)."""
         return 16 * K * rays
 
+    #: from MASKED_FROM to MASKED_ROWS TF points the one pass's rows are not zeroed: each ray keeps a 64-bit
+    #: mask of the points whose rows it has written, stores where it writes a row first and adds after, and
+    #: the sum over rays reads its written rows alone. Zeroing the rows cost 0.4 of a forward render at 64
+    #: points (MNI, 256^2); the mask costs an evaluation of the loop's state before the last flush, which
+    #: the zeroing of fewer rows does not repay (measured equal at 16 and 32 points, better from 48 on:
+    #: BENCHMARKS.md, "Rows without zeroing")
+    MASKED_FROM, MASKED_ROWS = 40, 64
+
+    def _masked(self) -> bool:
+        return self.one_pass and self.alpha and self.MASKED_FROM <= self.K <= self.MASKED_ROWS
+
+    def _new_rows(self, F64, size: int):
+        """The one pass's rows: uninitialised where the mask says which are written, else zeros."""
+        return dr.empty(F64, size) if self._masked() else dr.zeros(F64, size)
+
     def wrap(self, acc):
         if not self.one_pass:
             return super().wrap(acc)
         n = dr.width(acc.tau)
         F64 = dr.float64_array_t(mi.Float)
         self.n, self.ray = n, dr.arange(mi.UInt32, n)
-        # (U, V) of point k and ray r at 2 (k n + r)
-        self.rows = dr.zeros(F64, 2 * self.K * n) if self.alpha else None
+        # (U, V) of point k and ray r at 2 (k n + r); masked, only the rows a ray has written are read
+        self.rows = None
+        touched = None
+        if self.alpha:
+            self.rows = self._new_rows(F64, 2 * self.K * n)
+        if self._masked():
+            touched = dr.zeros(dr.uint64_array_t(mi.UInt32), n)
         g = [dr.zeros(F64 if j in (3, 7, 8, 9) and self.alpha else mi.Float, n) for j in range(self.PARTS)]
-        return OnePassState(acc, dr.full(mi.UInt32, NO_SEGMENT, n), tuple(g), dr.zeros(F64, n))
+        return OnePassState(acc, dr.full(mi.UInt32, NO_SEGMENT, n), tuple(g), dr.zeros(F64, n), touched)
 
     def unwrap(self, state):
-        acc = super().unwrap(state)
+        if not self._masked():
+            acc = super().unwrap(state)
+        else:  # the last run's flush, through the mask (the loop's state evaluated first, with its scatters)
+            dr.eval(state)
+            acc = state.inner
+            state = OnePassState(acc, state.key, state.g, state.D,
+                                 self._flush(state.key, state.g, state.key != NO_SEGMENT, state.touched))
         if self.one_pass and self.alpha:  # the opacities' share: sum over rays of U - Q V, per point
             F64 = dr.float64_array_t(mi.Float)
             Q = F64(0.0) if self.drop_q else state.D + F64(self.replay.dT) * F64(acc.transmittance())
-            dr.eval(Q, self.rows)  # the loop's outputs and its scatters in one kernel
-            i = dr.arange(mi.UInt32, self.K * self.n) * 2
-            U, V = dr.gather(F64, self.rows, i), dr.gather(F64, self.rows, i + 1)
-            W = U - dr.tile(Q * dr.full(F64, 1.0, self.n), self.K) * V
+            dr.eval(Q, self.rows, state.touched)  # the loop's outputs and its scatters in one kernel
+            j = dr.arange(mi.UInt32, self.K * self.n)  # entry (k, r): k n + r
+            i = j * 2
+            valid = True
+            if state.touched is not None:  # a row the ray never wrote holds whatever the memory held
+                U64 = dr.uint64_array_t(mi.UInt32)
+                k = U64(dr.repeat(dr.arange(mi.UInt32, self.K), self.n))
+                valid = ((dr.tile(state.touched, self.K) >> k) & 1) != 0
+            U, V = dr.gather(F64, self.rows, i, valid), dr.gather(F64, self.rows, i + 1, valid)
+            W = dr.select(valid, U - dr.tile(Q * dr.full(F64, 1.0, self.n), self.K) * V, 0.0)
             ga = mi.Float(dr.block_sum(W, self.n))
-            dr.scatter_reduce(dr.ReduceOp.Add, self.grad, ga, dr.arange(mi.UInt32, self.K) * 4 + 3)
+            # K distinct entries: Direct (Dr.Jit 1.5's LLVM scatter-adds in the other modes add a NaN as 0)
+            dr.scatter_reduce(dr.ReduceOp.Add, self.grad, ga, dr.arange(mi.UInt32, self.K) * 4 + 3,
+                              mode=dr.ReduceMode.Direct)
             self.rows = None
         return acc
 
@@ -296,9 +332,11 @@ class TFAdjoint(_RunSums):
         """The gradient as ``(mi.Color3f, mi.Float)``, K entries each."""
         return _color_alpha(self.grad, self.K)
 
-    def _flush(self, k, g, active):
+    def _flush(self, k, g, active, touched=None):
         """Scatter-add the partials of segment k: the four entries (r, g, b, alpha) of point k and of
-        point k1 = min(k + 1, K - 1), each one 4-wide scatter-add (a packet store on the CPU)."""
+        point k1 = min(k + 1, K - 1), each one 4-wide scatter-add (a packet store on the CPU). One pass, the
+        opacities' (U, V) to the ray's own rows; with the mask ``touched``, stored where the ray writes a row
+        first, and the mask returned."""
         mode = self._mode()
         k1 = dr.minimum(k + 1, self.K - 1)
         if not self.one_pass:
@@ -312,8 +350,17 @@ class TFAdjoint(_RunSums):
         for idx, col, U, V in ((k, g[:3], g[3], g[8]), (k1, g[4:7], g[7], g[9])):
             dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(*col, 0.0), idx, active, mode=mode)
             row = idx * self.n + self.ray  # the ray's own row: no two lanes or threads write one entry
-            dr.scatter_reduce(dr.ReduceOp.Add, self.rows, mi.Vector2d(U, V), row, active,
+            add = active
+            if touched is not None:  # (k1 = k at the last point: the second write adds to the first)
+                U64 = type(touched)
+                bit = U64(1) << U64(idx)
+                first = (touched & bit) == U64(0)
+                dr.scatter(self.rows, mi.Vector2d(U, V), row, active & first)
+                add = active & ~first
+                touched = dr.select(active, touched | bit, touched)
+            dr.scatter_reduce(dr.ReduceOp.Add, self.rows, mi.Vector2d(U, V), row, add,
                               mode=dr.ReduceMode.NoConflicts)
+        return touched
 
     def stepper(self, replay, comp):
         """``step(state, tau, color, info) -> state``: the compositing step and the sample's eight partials
@@ -361,7 +408,7 @@ class TFAdjoint(_RunSums):
             if not self.alpha:  # the colours alone: their weight w_c is all (no opacity sums, no rows)
                 drop = {0: 0, 1: 1, 2: 2, 4: 3, 5: 4, 6: 5}.get(self.drop, -1)  # the tests' index, 6 parts
                 out = self._add(state, new, k, [gc.x * u, gc.y * u, gc.z * u, gc.x * t, gc.y * t, gc.z * t], drop)
-                return OnePassState(out.inner, out.key, out.g, state.D)
+                return OnePassState(out.inner, out.key, out.g, state.D, state.touched)
             D = state.D  # delta C . C_{<= i}: this segment's colour added (drop_rest, tests: R_i = 0)
             if not replay.drop_rest:
                 D = D + F64(dr.sum(w_c * color))
@@ -371,8 +418,11 @@ class TFAdjoint(_RunSums):
             parts = [gc.x * u, gc.y * u, gc.z * u, P * qu, gc.x * t, gc.y * t, gc.z * t, P * qt, qu, qt]
             if self.drop in (3, 7):  # tests: an opacity partial left out is its U and V
                 parts[8 if self.drop == 3 else 9] = F64(0.0)
-            out = self._add(state, new, k, parts)
-            return OnePassState(out.inner, out.key, out.g, D)
+            if state.touched is None:
+                out, touched = self._add(state, new, k, parts), None
+            else:
+                out, touched = self._add(state, new, k, parts, touched=state.touched)
+            return OnePassState(out.inner, out.key, out.g, D, touched)
 
         return step
 
@@ -435,7 +485,7 @@ class PreAdjoint(_RunSums):
         """(direct) The TF's gradient as ``(mi.Color3f, mi.Float)``, K entries each."""
         return _color_alpha(self.grad, self.direct[2])
 
-    def _flush(self, base, g, active):
+    def _flush(self, base, g, active, touched=None):
         """Scatter-add the cell's partials: per corner its four channels, one 4-wide scatter-add; direct,
         through the corner voxel's classification to its two TF points (two 4-wide scatter-adds)."""
         mode = self._mode()
