@@ -87,6 +87,11 @@ def blinn_phong_factors(g, V, x, lights, phong: Phong):
     r"""``(m, s)``: :func:`blinn_phong` is ``c * m + s`` (``s`` None without a specular term), the same
     operations in the same order; the TF's explicit adjoint (:mod:`rcq.march.adjoint_tf`) reads
     :math:`\partial(c\,m + s)/\partial c = m`."""
+    # Python coefficients enter as opaque values (kernel inputs, not literals), so that a new value
+    # (params.update() between frames) reuses the compiled kernel; attached mi.Float ones are kept
+    op = lambda v: dr.opaque(mi.Float, v) if isinstance(v, (int, float)) else v  # noqa: E731
+    ambient, diffuse_k, specular, shininess = (op(v) for v in (phong.ambient, phong.diffuse, phong.specular,
+                                                                phong.shininess))
     g2 = dr.squared_norm(g)
     has_n = g2 > 0.0
     n = g * dr.select(has_n, dr.rsqrt(dr.select(has_n, g2, 1.0)), 0.0)
@@ -98,8 +103,8 @@ def blinn_phong_factors(g, V, x, lights, phong: Phong):
         diffuse += dr.maximum(dr.dot(n, L), 0.0) * E
         if _specular_on(phong):
             H = dr.normalize(L + V)
-            spec += dr.power(dr.maximum(dr.dot(n, H), 0.0), phong.shininess) * E
-    return phong.ambient + phong.diffuse * diffuse, (phong.specular * spec if _specular_on(phong) else None)
+            spec += dr.power(dr.maximum(dr.dot(n, H), 0.0), shininess) * E
+    return ambient + diffuse_k * diffuse, (specular * spec if _specular_on(phong) else None)
 
 
 def blinn_phong_ref(c, g, V, x, lights, phong: Phong):

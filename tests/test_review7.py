@@ -1,0 +1,50 @@
+r"""A user's review of the integrator's traversed parameters, the TF one pass's masked rows and the gradient
+plan's cached skip flags, through ``mi.traverse``, ``params.update()`` and ``mi.render(scene, params, ...)``
+as a Mitsuba user calls them (helpers and tolerances of ``tests/test_review3.py``)."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from tests.test_review3 import PTS, _blob, _scene
+
+
+def _kernel_hashes(fn) -> list:
+    """The hashes of the JIT kernels ``fn`` launches (a literal baked into a kernel changes its hash, whether
+    or not the kernel is found in Dr.Jit's caches)."""
+    dr.kernel_history()
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+        fn()
+        dr.sync_thread()
+        hist = dr.kernel_history((dr.KernelType.JIT,))
+    return sorted(h["hash"] for h in hist)
+
+
+@pytest.mark.parametrize("order", ["post", "pre"])
+@pytest.mark.parametrize("key", ["ambient", "diffuse", "specular", "shininess"])
+def test_a_new_phong_coefficient_reuses_the_kernels(order, key):
+    """A user fitting (or animating) a Phong coefficient changes ``integrator.<key>`` through ``mi.traverse``
+    and ``params.update()`` every frame. The coefficients were Python floats baked into the kernels as
+    literals: each new value compiled a new march kernel (post) or three new classification kernels (pre),
+    every iteration of a fit. Now they are opaque inputs: three values launch the same kernels (hashes), and
+    each image is a fresh scene's with that value (so the value does reach the kernel)."""
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "order": order, "shading": "phong"}, sun=True)
+    scene = mi.load_dict(d)
+    with dr.suspend_grad():
+        mi.render(scene, seed=0)
+    base = float(mi.traverse(scene)[f"integrator.{key}"][0])
+    hashes = []
+    for factor in (1.1, 1.3, 0.7):
+        params = mi.traverse(scene)
+        params[f"integrator.{key}"] = mi.Float(base * factor)
+        params.update()
+        with dr.suspend_grad():
+            hashes.append(_kernel_hashes(lambda: mi.render(scene, seed=0)))
+            img = np.array(mi.render(scene, seed=0))
+            fresh = mi.load_dict({**d, "integrator": {**d["integrator"], key: float(np.float32(base * factor))}})
+            ref = np.array(mi.render(fresh, seed=0))
+        assert np.abs(img - ref).max() <= 1e-6, factor
+    assert hashes[0] == hashes[1] == hashes[2]
