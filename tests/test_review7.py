@@ -48,3 +48,36 @@ def test_a_new_phong_coefficient_reuses_the_kernels(order, key):
             ref = np.array(mi.render(fresh, seed=0))
         assert np.abs(img - ref).max() <= 1e-6, factor
     assert hashes[0] == hashes[1] == hashes[2]
+
+
+DATA = "cube.interior_medium.sigma_t.data"
+
+
+@pytest.mark.parametrize("key", [DATA, "integrator.samples_per_voxel"])
+def test_preintegrated_new_data_or_rate_reuses_the_kernels(key):
+    """A density fit in ``order="preintegrated"`` gives the grid new data every iteration (``params.update()``);
+    an animation changes ``integrator.samples_per_voxel``. The table is rebuilt then (its range is the data's,
+    its segments f's), but its build baked the data's range and the step as literals, and the march's table
+    lookup the range: every iteration compiled five new kernels (the table's four and the march). Now they are
+    opaque inputs: three values launch the same kernels (hashes), each image a fresh scene's."""
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "order": "preintegrated"})
+    scene = mi.load_dict(d)
+    with dr.suspend_grad():
+        mi.render(scene, seed=0)
+    hashes = []
+    for factor in (0.8, 0.9, 1.1):
+        params = mi.traverse(scene)
+        if key == DATA:
+            value = mi.TensorXf((_blob() * factor)[..., None])
+            fresh = _scene(_blob() * factor, d["integrator"])
+        else:
+            value = mi.Float(2.0 * factor + 1.0)
+            fresh = {**d, "integrator": {**d["integrator"], "samples_per_voxel": 2.0 * factor + 1.0}}
+        params[key] = value
+        params.update()
+        with dr.suspend_grad():
+            hashes.append(_kernel_hashes(lambda: mi.render(scene, seed=0)))
+            img = np.array(mi.render(scene, seed=0))
+            ref = np.array(mi.render(mi.load_dict(fresh), seed=0))
+        assert np.abs(ref).max() > 0.1 and np.abs(img - ref).max() <= 1e-6, factor
+    assert len(hashes[0]) >= 5 and hashes[0] == hashes[1] == hashes[2]

@@ -53,19 +53,24 @@ def build_table(tf, lo: float, hi: float, n: int, length_over_h: float, substeps
     """(n, n, 4) TensorXf: (C_r, C_g, C_b, alpha) for s_f (rows) x s_b (columns)."""
     idx = dr.arange(mi.UInt32, n * n)
     i, j = idx // n, idx % n
-    step = (hi - lo) / max(n - 1, 1)
-    s_f = lo + mi.Float(i) * step
-    s_b = lo + mi.Float(j) * step
+    # the data's range and the step as opaque values (kernel inputs, not literals): new data (a density
+    # fit) or a new f (params.update()) reuse the compiled kernel; the same float32 values as literals
+    op = lambda v: dr.opaque(mi.Float, v)  # noqa: E731
+    step = op((hi - lo) / max(n - 1, 1))
+    lo_f = op(lo)
+    s_f = lo_f + mi.Float(i) * step
+    s_b = lo_f + mi.Float(j) * step
     classify = tf.eval  # a callable: the TF dataclass itself must not enter the loop
     # M sub-segments: plain float32 sums suffice (M <= a few hundred terms).
     tau = dr.zeros(mi.Float, n * n)
     C = dr.zeros(mi.Color3f, n * n)
     k = mi.UInt32(0)
     inv_m = 1.0 / substeps
+    tau_scale = op(length_over_h * inv_m)
     while k < substeps:
         u = (mi.Float(k) + 0.5) * inv_m
         color, alpha = classify(dr.fma(u, s_b - s_f, s_f))
-        tau_k = neg_log1m(alpha) * (length_over_h * inv_m)
+        tau_k = neg_log1m(alpha) * tau_scale
         C += dr.exp(-tau) * one_minus_exp(tau_k) * color
         tau += tau_k
         k += 1
@@ -109,15 +114,17 @@ class PreintegrationTable:
         dr.sync_thread()
         self.build_seconds = time.perf_counter() - t0
         self.bytes = self.n * self.n * 4 * 4
+        # the lookup's constants as opaque values: the march kernel is the same for another data range
+        span = max(self.hi - self.lo, 1e-30)
+        # Texel centres at (i + 0.5)/n hold the grid values lo + i step.
+        self._lo = dr.opaque(mi.Float, self.lo)
+        self._scale = dr.opaque(mi.Float, (self.n - 1) / span / self.n)
+        self._off = dr.opaque(mi.Float, 0.5 / self.n)
 
     def lookup(self, s_f, s_b):
         """(colour per unit opacity, alpha) of a full-length segment."""
-        span = max(self.hi - self.lo, 1e-30)
-        # Texel centres at (i + 0.5)/n hold the grid values lo + i step.
-        scale = (self.n - 1) / span / self.n
-        off = 0.5 / self.n
-        x = dr.fma(s_b - self.lo, scale, off)  # texture x = column = back value
-        y = dr.fma(s_f - self.lo, scale, off)
+        x = dr.fma(s_b - self._lo, self._scale, self._off)  # texture x = column = back value
+        y = dr.fma(s_f - self._lo, self._scale, self._off)
         r, g, b, alpha = self.texture.eval(mi.Point2f(x, y))
         inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
         return mi.Color3f(r * inv, g * inv, b * inv), alpha
