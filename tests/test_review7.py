@@ -9,7 +9,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from tests.test_review3 import PTS, _blob, _scene
+from tests.test_review3 import FD_TOL, PTS, SG, _blob, _fd, _grad, _scene, _weights
 
 
 def _kernel_hashes(fn) -> list:
@@ -81,3 +81,31 @@ def test_preintegrated_new_data_or_rate_reuses_the_kernels(key):
             ref = np.array(mi.render(mi.load_dict(fresh), seed=0))
         assert np.abs(ref).max() > 0.1 and np.abs(img - ref).max() <= 1e-6, factor
     assert len(hashes[0]) >= 5 and hashes[0] == hashes[1] == hashes[2]
+
+
+@pytest.mark.parametrize("order", ["post", "pre"])
+def test_forward_mode_in_the_shininess_is_finite(order):
+    """Forward mode, as Mitsuba documents it: ``dr.enable_grad(params["integrator.shininess"])``,
+    ``dr.set_grad(..., 1)``, ``mi.render(scene, params, seed_grad=SG)`` and ``dr.forward_to(image)``. The
+    image's derivative was NaN (post and pre): the specular ``cos^s`` at ``cos = 0`` (samples facing away
+    from the half vector, every shaded scene has them) differentiates in s to ``0^s ln 0 = 0 * -inf`` in
+    Dr.Jit's power. Its limit is 0 (s >= 1): now taken there, and the forward derivative equals the reverse
+    gradient (the same sums in another order: 1e-5) and the image's central differences (h = 0.1 on s = 32:
+    the truncation h^2 f'''/6 is negligible, measured 2e-5 relative; FD_TOL)."""
+    key = "integrator.shininess"
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "termination": 0.0, "order": order,
+                         "shading": "phong"}, sun=True)
+    w = _weights(d)
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    dr.enable_grad(params[key])
+    params.update()
+    dr.set_grad(params[key], 1.0)
+    img = mi.render(scene, params, seed=0, seed_grad=SG)
+    dr.forward_to(img)
+    forward = float(np.sum(w * np.array(dr.grad(img), dtype=np.float64)))
+    reverse = _grad(d, [key], w)[0]
+    fd = _fd(d, [key], w, [0], h=0.1)[0]
+    assert np.isfinite(forward) and abs(fd) > 1e-3
+    assert abs(forward - reverse) <= 1e-5 * abs(reverse)
+    assert abs(forward - fd) <= FD_TOL * abs(fd)

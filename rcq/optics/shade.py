@@ -103,7 +103,11 @@ def blinn_phong_factors(g, V, x, lights, phong: Phong):
         diffuse += dr.maximum(dr.dot(n, L), 0.0) * E
         if _specular_on(phong):
             H = dr.normalize(L + V)
-            spec += dr.power(dr.maximum(dr.dot(n, H), 0.0), shininess) * E
+            # cos^shininess with its derivative in the shininess, cos^s ln(cos), taken as its limit 0 at
+            # cos = 0 (Dr.Jit's power gives 0 * -inf = NaN there: forward-mode AD returned NaN); the same values
+            cos = dr.maximum(dr.dot(n, H), 0.0)
+            lit = cos > 0.0
+            spec += dr.select(lit, dr.power(dr.select(lit, cos, 1.0), shininess), 0.0) * E
     return ambient + diffuse_k * diffuse, (specular * spec if _specular_on(phong) else None)
 
 
