@@ -107,8 +107,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             if gone:  # a SceneParameters taken before set_options changed the TF's kind
                 raise OptionError(f"raycast: {', '.join(map(repr, gone))} belong to options no longer in force "
                                   f"(now traversed: {', '.join(sorted(current))}); call mi.traverse(scene) again")
-            changed = {k: _from_mitsuba(traversed[k], current[k]) for k in keys}
             try:
+                changed = {k: _from_mitsuba(traversed[k], current[k], k) for k in keys}
                 self.renderer.options = self.options.with_traversed(changed)
             except Exception:
                 for k in keys:  # refused: the parameters show the options in force again
@@ -230,11 +230,14 @@ def _to_mitsuba(value):
     return mi.Float(np.atleast_1d(arr).astype(np.float32))
 
 
-def _from_mitsuba(param, like):
-    """Back to the Python form of ``like`` (the value before the change)."""
+def _from_mitsuba(param, like, name: str = "value"):
+    """Back to the Python form of ``like`` (the value before the change); OptionError where an option of one
+    value was given several (their first was taken silently)."""
+    arr = np.array(param, dtype=np.float64)
+    if isinstance(like, (bool, float, int)) and arr.size != 1:
+        raise OptionError(f"raycast: '{name}' takes one value (got {arr.size}: {arr.ravel().tolist()})")
     if isinstance(like, bool):
         return bool(param[0])
-    arr = np.array(param, dtype=np.float64)
     if isinstance(like, tuple):
         return tuple(arr.ravel()[:3])
     if isinstance(like, np.ndarray):

@@ -109,3 +109,22 @@ def test_forward_mode_in_the_shininess_is_finite(order):
     assert np.isfinite(forward) and abs(fd) > 1e-3
     assert abs(forward - reverse) <= 1e-5 * abs(reverse)
     assert abs(forward - fd) <= FD_TOL * abs(fd)
+
+
+@pytest.mark.parametrize("key, value", [("samples_per_voxel", [2.0, 3.0]), ("termination", [0.01, 0.2, 0.3]),
+                                        ("jitter", [True, False])])
+def test_several_values_for_a_one_value_option_are_refused_by_name(key, value):
+    """``params["integrator.samples_per_voxel"] = mi.Float([2, 3])`` (say, one rate per view meant): the
+    update took the first value silently and rendered with it. Now it is refused naming the option and the
+    count, and the option and its traversed value stay as they were (as other refused values do)."""
+    from rcq.errors import OptionError
+
+    scene = mi.load_dict(_scene(_blob(8), {"tf": "linear", "tf_points": PTS, "jitter": True}))
+    params = mi.traverse(scene)
+    before = getattr(scene.integrator().options, key)
+    params[f"integrator.{key}"] = (mi.Bool if key == "jitter" else mi.Float)(value)
+    with pytest.raises(OptionError, match=rf"'{key}' takes one value \(got {len(value)}"):
+        params.update()
+    assert getattr(scene.integrator().options, key) == before
+    shown = mi.traverse(scene)[f"integrator.{key}"]
+    assert dr.width(shown) == 1 and np.array(shown, dtype=np.float64)[0] == np.float32(before)
