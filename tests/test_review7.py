@@ -128,3 +128,39 @@ def test_several_values_for_a_one_value_option_are_refused_by_name(key, value):
     assert getattr(scene.integrator().options, key) == before
     shown = mi.traverse(scene)[f"integrator.{key}"]
     assert dr.width(shown) == 1 and np.array(shown, dtype=np.float64)[0] == np.float32(before)
+
+
+@pytest.mark.parametrize("integrator", [{"tf": "linear", "tf_points": PTS}, {}], ids=["post TF", "physical"])
+def test_a_density_given_as_a_function_of_the_users_variable_is_differentiated(integrator, monkeypatch):
+    """A density fit parametrised the usual way: ``params[data] = dr.exp(log_density)`` (log_density a
+    tensor with gradients), ``params.update()``, ``mi.render(scene, params)``, ``dr.backward``. On a scene not
+    rendered before, ``mi.render`` raised Dr.Jit's raw "tried to forward-propagate derivatives across edge
+    ... outside of the current dr.isolate_grad() scope": reading the grid's placement probes the gridvolume
+    by forward-mode AD on its data, which here is an AD node computed outside mi.render. Now the probe runs
+    on a detached copy and the user's tensor is put back: the gradient reaching ``log_density`` is the data's
+    gradient times exp(log_density), that of a scene given the same data directly (1e-6: the same kernels;
+    seen 0), and later renders do not probe again."""
+    import rcq.volume.grid as grid_module
+
+    calls = []
+    real = grid_module.grid_to_local
+    monkeypatch.setattr(grid_module, "grid_to_local", lambda *a, **k: calls.append(1) or real(*a, **k))
+    data = _blob()
+    d = _scene(data, {"termination": 0.0, **integrator})
+    w = _weights(d)
+    direct = _grad(d, [DATA], w)  # d L / d data, the data given as they are
+    calls.clear()
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    log_density = mi.TensorXf(np.log(np.maximum(data, 1e-6))[..., None].astype(np.float32))
+    dr.enable_grad(log_density)
+    for _ in range(2):  # as a fit's iterations do (dr.backward clears the graph from log_density on)
+        params[DATA] = dr.exp(log_density)
+        params.update()
+        img = mi.render(scene, params, seed=0, seed_grad=SG)
+        dr.backward(dr.sum(mi.TensorXf(w) * img))
+    assert len(calls) == 1
+    g = np.array(dr.grad(log_density), dtype=np.float64).ravel() / 2  # two backward passes accumulated
+    expected = direct * np.exp(np.array(log_density, dtype=np.float64).ravel())
+    assert np.abs(expected).max() > 0.05
+    assert np.abs(g - expected).max() <= 1e-5 * np.abs(expected).max()

@@ -240,19 +240,27 @@ def _ramp_probe(params, key, vol):
     """Gradients on the data for the time of the probe, the user's state restored after."""
     tensor = params[key]
     was_enabled = dr.grad_enabled(tensor)
-    saved = dr.grad(tensor) if was_enabled else None
-    if not was_enabled:
+    if was_enabled:
+        # The user's tensor may be an AD node computed from their own variables (params[key] = f(x)),
+        # whose edges lie outside mi.render's isolate_grad scope: a forward traversal through it fails
+        # (Dr.Jit's RuntimeError). The probe runs on a detached leaf with the same values, the user's tensor
+        # (and its gradient, untouched) put back after. (An assignment writes into the traversed object:
+        # ``user`` is a second handle on the user's variable, which the probe's assignment leaves alone.)
+        user = type(tensor)(tensor)
+        probe = dr.detach(tensor)
+        dr.enable_grad(probe)
+        params[key] = probe
+    else:
         dr.enable_grad(tensor)
-        params.update()
+    params.update()
     try:
-        yield _Probe(tensor, vol)
+        yield _Probe(params[key], vol)
     finally:
-        tensor = params[key]  # read again: an update only notifies the objects of values read since the last
         if was_enabled:
-            dr.set_grad(tensor, saved)
+            params[key] = user
         else:
-            dr.disable_grad(tensor)
-            params.update()
+            dr.disable_grad(params[key])  # read again: an update only notifies the objects of values read since
+        params.update()
 
 
 # -- fitting -------------------------------------------------------------
