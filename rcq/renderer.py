@@ -419,7 +419,17 @@ class VolumeRenderer:
             # the view that order="pre" shades its voxels for: the scene's first sensor's, whatever sensor is
             # rendered, as the image takes it (Mitsuba's sample() is not told the sensor:
             # tests/test_review4.py's xfail), so that a gradient is the derivative of the image rendered
-            return lights, view_direction(scene, scene.sensors()[0] if scene.sensors() else self._sensor(scene))
+            if scene.sensors():
+                return lights, view_direction(scene, scene.sensors()[0])
+            # a scene without sensors (the camera given to mi.render, as multi-view fits do): post-classified
+            # shading takes each sample's own ray and needs no view; pre-classified has none it could know
+            if self.options.order == "pre":
+                raise SceneError(
+                    f"order='pre' with shading={self.options.shading!r} shades each voxel once, for the view of "
+                    "the scene's first sensor, and this scene has no sensor (the camera given to mi.render is "
+                    "not told to the integrator): put the sensor in the scene, or use order='post' (each sample "
+                    "shaded for its own ray)")
+            return lights, (0.0, 0.0, 1.0)
         if any(self.scattering(scene, g) is not None for g in self._grids):
             return scene_lights(scene, "scattering"), (0.0, 0.0, 1.0)
         return (), (0.0, 0.0, 1.0)

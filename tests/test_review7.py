@@ -164,3 +164,44 @@ def test_a_density_given_as_a_function_of_the_users_variable_is_differentiated(i
     expected = direct * np.exp(np.array(log_density, dtype=np.float64).ravel())
     assert np.abs(expected).max() > 0.05
     assert np.abs(g - expected).max() <= 1e-5 * np.abs(expected).max()
+
+
+def _innermost(e: BaseException) -> BaseException:
+    """The innermost exception (mi.render wraps an integrator's error in Dr.Jit's custom-op error)."""
+    while e.__cause__ is not None:
+        e = e.__cause__
+    return e
+
+
+def test_a_scene_without_sensors_renders_phong_with_the_camera_given_to_mi_render():
+    """Mitsuba's multi-view tutorials keep the cameras out of the scene and pass them to
+    ``mi.render(scene, sensor=camera)``. With ``shading="phong"`` that raised a raw AttributeError
+    ("'NoneType' object has no attribute 'traverse'"): the view of pre-classified shading was read from a
+    sensor that is not there, whatever the order. Post-classified shading takes each sample's own ray: now
+    its image and data gradient equal the same scene's with the camera inside it (the same kernels: 1e-6).
+    Pre-classified shading has no view it could know (Mitsuba's ``sample`` is not told the camera): refused by
+    a SceneError naming the options and what to do."""
+    from rcq.errors import SceneError
+
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "termination": 0.0, "shading": "phong"}, sun=True)
+    no_sensor = {k: v for k, v in d.items() if k != "sensor"}
+    camera = mi.load_dict(d["sensor"])
+    w = _weights(d)
+    scene = mi.load_dict(no_sensor)
+    params = mi.traverse(scene)
+    with dr.suspend_grad():
+        img = np.array(mi.render(scene, sensor=camera, seed=0))
+        ref = np.array(mi.render(mi.load_dict(d), seed=0))
+    assert np.abs(ref).max() > 0.1 and np.abs(img - ref).max() <= 1e-6
+    dr.enable_grad(params[DATA])
+    params.update()
+    image = mi.render(scene, params, sensor=camera, seed=0, seed_grad=SG)
+    dr.backward(dr.sum(mi.TensorXf(w) * image))
+    g = np.array(dr.grad(params[DATA]), dtype=np.float64).ravel()
+    expected = _grad(d, [DATA], w)
+    assert np.abs(g - expected).max() <= 1e-6 * np.abs(expected).max()
+    pre = mi.load_dict({**no_sensor, "integrator": {**d["integrator"], "order": "pre"}})
+    with pytest.raises(Exception) as e:
+        mi.render(pre, sensor=camera)
+    assert isinstance(_innermost(e.value), SceneError)
+    assert "order='pre' with shading='phong'" in str(_innermost(e.value)) and "no sensor" in str(_innermost(e.value))
