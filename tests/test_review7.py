@@ -30,7 +30,9 @@ def test_a_new_phong_coefficient_reuses_the_kernels(order, key):
     and ``params.update()`` every frame. The coefficients were Python floats baked into the kernels as
     literals: each new value compiled a new march kernel (post) or three new classification kernels (pre),
     every iteration of a fit. Now they are opaque inputs: three values launch the same kernels (hashes), and
-    each image is a fresh scene's with that value (so the value does reach the kernel)."""
+    each image is a fresh scene's with that value (so the value does reach the kernel). (An integral
+    shininess, the default 32, stays a literal: Dr.Jit's power is a chain of multiplies then, 10 % of a
+    shaded render faster than exp2(s log2 c); the values here are not integral.)"""
     d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "order": order, "shading": "phong"}, sun=True)
     scene = mi.load_dict(d)
     with dr.suspend_grad():

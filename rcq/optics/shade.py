@@ -88,10 +88,15 @@ def blinn_phong_factors(g, V, x, lights, phong: Phong):
     operations in the same order; the TF's explicit adjoint (:mod:`rcq.march.adjoint_tf`) reads
     :math:`\partial(c\,m + s)/\partial c = m`."""
     # Python coefficients enter as opaque values (kernel inputs, not literals), so that a new value
-    # (params.update() between frames) reuses the compiled kernel; attached mi.Float ones are kept
+    # (params.update() between frames, an optimiser's step) reuses the compiled kernel; attached mi.Float
+    # ones are kept. An integral shininess stays a literal: Dr.Jit's power is then a chain of multiplies
+    # (the default 32: five), exp2(s log2 c) otherwise, measured 10 % of a shaded render (128^2, 64^3)
     op = lambda v: dr.opaque(mi.Float, v) if isinstance(v, (int, float)) else v  # noqa: E731
-    ambient, diffuse_k, specular, shininess = (op(v) for v in (phong.ambient, phong.diffuse, phong.specular,
-                                                                phong.shininess))
+    ambient, diffuse_k, specular = (op(v) for v in (phong.ambient, phong.diffuse, phong.specular))
+    shininess = phong.shininess
+    chain = isinstance(shininess, (int, float)) and float(shininess).is_integer()
+    if not chain:
+        shininess = op(shininess)
     g2 = dr.squared_norm(g)
     has_n = g2 > 0.0
     n = g * dr.select(has_n, dr.rsqrt(dr.select(has_n, g2, 1.0)), 0.0)
@@ -103,11 +108,13 @@ def blinn_phong_factors(g, V, x, lights, phong: Phong):
         diffuse += dr.maximum(dr.dot(n, L), 0.0) * E
         if _specular_on(phong):
             H = dr.normalize(L + V)
-            # cos^shininess with its derivative in the shininess, cos^s ln(cos), taken as its limit 0 at
-            # cos = 0 (Dr.Jit's power gives 0 * -inf = NaN there: forward-mode AD returned NaN); the same values
             cos = dr.maximum(dr.dot(n, H), 0.0)
-            lit = cos > 0.0
-            spec += dr.select(lit, dr.power(dr.select(lit, cos, 1.0), shininess), 0.0) * E
+            if chain:
+                spec += dr.power(cos, shininess) * E
+            else:  # exp2(s log2 cos), its derivative in s, cos^s ln(cos), taken as its limit 0 at cos = 0
+                # (Dr.Jit's gives 0 * -inf = NaN there: forward-mode AD returned NaN); the same values
+                lit = cos > 0.0
+                spec += dr.select(lit, dr.power(dr.select(lit, cos, 1.0), shininess), 0.0) * E
     return ambient + diffuse_k * diffuse, (specular * spec if _specular_on(phong) else None)
 
 
