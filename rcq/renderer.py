@@ -203,6 +203,36 @@ def _check_differentiable(opts, inputs: dict) -> None:
         raise OptionError(f"a gradient of {', '.join(phong_asked)} needs shading='phong'")
 
 
+def _check_tf_arrays(opts, inputs: dict) -> None:
+    """OptionError where an asked TF array does not hold the TF the image is rendered with: the gradient
+    would be another TF's (the arrays' values at the options' positions), or a raw size error. That happens
+    when ``set_options`` (or a new ``tf_points``) came after ``mi.traverse``, or an assignment was not applied
+    by ``params.update()``."""
+    asked = [k for k in TF_ARRAYS if k in inputs]
+    if not asked:
+        return
+    kind = getattr(opts.tf, "kind", None)
+    if kind != "linear":
+        raise OptionError(f"a gradient is asked of {', '.join('integrator.' + k for k in asked)}, but the TF in "
+                          f"force is {kind or 'none (physical mode)'!r}: these arrays belong to a linear TF that "
+                          "set_options replaced; call mi.traverse(scene) again")
+    pts = opts.tf.points
+    for key, cols in (("tf_points_color", slice(1, 4)), ("tf_points_alpha", 4)):
+        if key not in inputs:
+            continue
+        given = np.array(dr.detach(inputs[key]), dtype=np.float32)
+        given = given.T if key == "tf_points_color" else given.ravel()
+        expected = pts[:, cols].astype(np.float32)
+        if given.shape != expected.shape:
+            raise OptionError(f"a gradient is asked of integrator.{key}, which has {given.shape[0]} entries, but the "
+                              f"TF in force has {expected.shape[0]} points (set_options or a new tf_points after "
+                              "mi.traverse): call mi.traverse(scene) again")
+        if not np.array_equal(given, expected):
+            raise OptionError(f"a gradient is asked of integrator.{key}, which holds other values than the TF the "
+                              "image is rendered with (an assignment not applied by params.update(), or "
+                              "set_options after mi.traverse): call params.update(), or mi.traverse(scene) again")
+
+
 class _AttachedOptions:
     """The options with the TF's colours and opacities and the Phong coefficients read from attached arrays."""
 
@@ -544,6 +574,7 @@ class VolumeRenderer:
                     f"the volume {grid.shape_id!r} its own TF: the integrator's TF does not reach the image; put "
                     "the TF on the integrator (no volume_tf) to differentiate it")
             opts = opts.for_volume(grid.shape_id)  # the TF the image is rendered with
+        _check_tf_arrays(opts, inputs)
         if "sigma_t.value.value" in inputs:
             raise OptionError("gradients of a homogeneous medium's sigma_t are not supported: use a "
                               "'gridvolume' sigma_t (one voxel is enough)")

@@ -9,7 +9,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from tests.test_review3 import FD_TOL, PTS, SG, _blob, _fd, _grad, _scene, _weights
+from tests.test_review3 import ALPHA, FD_TOL, PTS, SG, _blob, _fd, _grad, _scene, _weights
 
 
 def _kernel_hashes(fn) -> list:
@@ -207,3 +207,68 @@ def test_a_scene_without_sensors_renders_phong_with_the_camera_given_to_mi_rende
         mi.render(pre, sensor=camera)
     assert isinstance(_innermost(e.value), SceneError)
     assert "order='pre' with shading='phong'" in str(_innermost(e.value)) and "no sensor" in str(_innermost(e.value))
+
+
+PTS6 = "0.0 0.1 0.2 0.9 0.1; 0.2 0.5 0.5 0.5 0.2; 0.35 0.9 0.4 0.1 0.5; 0.5 0.8 0.7 0.6 0.6; 0.7 0.3 0.3 0.3 0.4; " \
+       "0.9 0.6 0.9 0.2 0.7"
+PTS4 = "0.0 0.1 0.2 0.9 0.1; 0.3 0.5 0.5 0.5 0.2; 0.6 0.9 0.4 0.1 0.5; 0.8 0.8 0.7 0.6 0.6"
+
+
+@pytest.mark.parametrize("order", ["post", "pre"])
+@pytest.mark.parametrize("new, said", [(PTS6, "has 4 entries, but the TF in force has 6 points"),
+                                       (PTS4, "holds other values than the TF the image is rendered with")],
+                         ids=["six points", "four other points"])
+def test_tf_arrays_traversed_before_set_options_are_refused_for_gradients(order, new, said):
+    """``params = mi.traverse(scene)``, then ``scene.integrator().set_options(tf_points=...)`` (rcq's documented
+    way to change the TF), then ``dr.enable_grad(params["integrator.tf_points_alpha"])`` and a gradient. The
+    gradient took the old arrays: with six points a raw RuntimeError ("operands have incompatible sizes"), with
+    four other points a silently wrong gradient (the old opacities at the new positions: 2.85 where the
+    image rendered has 4.64, post). Now an OptionError says why and what to do (mi.traverse again); after it
+    the gradient is a fresh scene's."""
+    from rcq.errors import OptionError
+
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "order": order, "termination": 0.0})
+    w = _weights(d)
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    scene.integrator().set_options(tf_points=new)
+    dr.enable_grad(params[ALPHA])
+    with pytest.raises(Exception) as e:
+        img = mi.render(scene, params, seed=0, seed_grad=SG)
+        dr.backward(dr.sum(mi.TensorXf(w) * img))
+    assert isinstance(_innermost(e.value), OptionError) and said in str(_innermost(e.value))
+    dr.disable_grad(params[ALPHA])
+    fresh = _grad(_scene(_blob(), {**d["integrator"], "tf_points": new}), [ALPHA], w)
+    assert np.abs(fresh).max() > 0.1
+    assert np.abs(_grad(d, [ALPHA], w, scene=scene) - fresh).max() <= 1e-6 * np.abs(fresh).max()
+
+
+def test_a_tf_array_assigned_without_update_is_refused_for_gradients():
+    """``params["integrator.tf_points_alpha"] = new`` with gradients enabled and no ``params.update()``: the
+    image is rendered with the TF in force (the options, unchanged: the same bits), but the gradient took the
+    assigned values, so it was the derivative of another image, silently (1.32 for the first opacity where
+    the image rendered has 5.77). Refused now, saying to call params.update(); after the
+    update the gradient is a fresh scene's with those values."""
+    from rcq.errors import OptionError
+
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "termination": 0.0})
+    w = _weights(d)
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    new = mi.Float([0.3, 0.2, 0.8, 0.4])
+    params[ALPHA] = new
+    dr.enable_grad(params[ALPHA])
+    with pytest.raises(Exception) as e:
+        img = mi.render(scene, params, seed=0, seed_grad=SG)
+        dr.backward(dr.sum(mi.TensorXf(w) * img))
+    assert isinstance(_innermost(e.value), OptionError) and "call params.update()" in str(_innermost(e.value))
+    params.update()
+    img = mi.render(scene, params, seed=0, seed_grad=SG)
+    dr.backward(dr.sum(mi.TensorXf(w) * img))
+    g = np.array(dr.grad(params[ALPHA]), dtype=np.float64)
+    other = mi.load_dict(d)
+    p2 = mi.traverse(other)
+    p2[ALPHA] = new
+    p2.update()
+    fresh = _grad(d, [ALPHA], w, scene=other)
+    assert np.abs(g - fresh).max() <= 1e-6 * np.abs(fresh).max()
