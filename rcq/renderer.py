@@ -204,10 +204,19 @@ def _check_differentiable(opts, inputs: dict) -> None:
 
 
 def _check_tf_arrays(opts, inputs: dict) -> None:
-    """OptionError where an asked TF array does not hold the TF the image is rendered with: the gradient
+    """OptionError where an asked TF array (or Phong coefficient) does not hold the TF (the coefficient) the
+    image is rendered with: the gradient
     would be another TF's (the arrays' values at the options' positions), or a raw size error. That happens
     when ``set_options`` (or a new ``tf_points``) came after ``mi.traverse``, or an assignment was not applied
     by ``params.update()``."""
+    for key in PHONG_ARRAYS:  # a coefficient alike: one value, the options'
+        if key in inputs:
+            given = np.array(dr.detach(inputs[key]), dtype=np.float32).ravel()
+            if given.shape != (1,) or given[0] != np.float32(getattr(opts.phong, key)):
+                raise OptionError(f"a gradient is asked of integrator.{key}, which holds another value than the one "
+                                  f"the image is rendered with ({getattr(opts.phong, key):g}; an assignment not "
+                                  "applied by params.update(), or set_options after mi.traverse): call "
+                                  "params.update(), or mi.traverse(scene) again")
     asked = [k for k in TF_ARRAYS if k in inputs]
     if not asked:
         return

@@ -272,3 +272,38 @@ def test_a_tf_array_assigned_without_update_is_refused_for_gradients():
     p2.update()
     fresh = _grad(d, [ALPHA], w, scene=other)
     assert np.abs(g - fresh).max() <= 1e-6 * np.abs(fresh).max()
+
+
+@pytest.mark.parametrize("order", ["post", "pre"])
+@pytest.mark.parametrize("how", ["assigned without update", "set_options after traverse"])
+def test_a_phong_coefficient_out_of_step_with_the_image_is_refused_for_gradients(order, how):
+    """The shininess at 32 in the options; the user either assigns ``params["integrator.shininess"] = 20``
+    without ``params.update()`` or calls ``set_options(shininess=20)`` after ``mi.traverse``, then asks its
+    gradient. The image is rendered with the options' value, the gradient took the traversed one: the
+    derivative of another image (post: 7.41e-3 with the image at 32, whose derivative is 5.16e-3; after
+    set_options, 5.16e-3 with the image at 20, whose derivative is 7.41e-3), silently. Now refused, saying
+    what to do; done, the gradient is a fresh scene's at 20."""
+    from rcq.errors import OptionError
+
+    key = "integrator.shininess"
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "termination": 0.0, "shading": "phong", "order": order},
+               sun=True)
+    w = _weights(d)
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    if how == "assigned without update":
+        params[key] = mi.Float(20.0)
+    else:
+        scene.integrator().set_options(shininess=20.0)
+    dr.enable_grad(params[key])
+    with pytest.raises(Exception) as e:
+        img = mi.render(scene, params, seed=0, seed_grad=SG)
+        dr.backward(dr.sum(mi.TensorXf(w) * img))
+    assert isinstance(_innermost(e.value), OptionError) and "integrator.shininess" in str(_innermost(e.value))
+    if how == "assigned without update":
+        params.update()
+    else:
+        params = mi.traverse(scene)
+    fresh = _grad({**d, "integrator": {**d["integrator"], "shininess": 20.0}}, [key], w)
+    assert abs(fresh[0]) > 1e-3
+    assert np.abs(_grad(d, [key], w, scene=scene) - fresh).max() <= 1e-6 * np.abs(fresh).max()
