@@ -484,6 +484,24 @@ class RaycastOptions:
                                   f"error of order='post' or physical mode; it cannot be used with {why}")
         if o.termination >= 1.0:
             raise OptionError("raycast: 'termination' must be below 1 (1 would stop every ray at once)")
+        self._check_volume_tf()
+
+    def _check_volume_tf(self) -> None:
+        """``volume_tf``'s JSON and each volume's TF options validated with the others (they were first read
+        at the first render, after set_options and load_dict had taken them); a ``.json`` TF file is read
+        where the scene's files are found, at the render, and the shape ids are checked against the scene's."""
+        if self._values["volume_tf"] is None:
+            return
+        for shape_id, tf in self.volume_overrides().items():
+            if str(tf.get("tf", "")).endswith(".json"):
+                continue
+            keep = {k: self._values[k] for k in self._given if k != "volume_tf"}
+            if "tf" in tf:
+                keep = {k: v for k, v in keep.items() if k not in _TF_NAMES}
+            try:
+                RaycastOptions(**{**keep, **tf})
+            except OptionError as e:
+                raise OptionError(f"raycast: 'volume_tf' for {shape_id!r}: {str(e).removeprefix('raycast: ')}") from e
 
 
 # -- documentation, generated ----------------------------------------------------

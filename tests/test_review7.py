@@ -307,3 +307,28 @@ def test_a_phong_coefficient_out_of_step_with_the_image_is_refused_for_gradients
     fresh = _grad({**d, "integrator": {**d["integrator"], "shininess": 20.0}}, [key], w)
     assert abs(fresh[0]) > 1e-3
     assert np.abs(_grad(d, [key], w, scene=scene) - fresh).max() <= 1e-6 * np.abs(fresh).max()
+
+
+@pytest.mark.parametrize("value, said", [
+    ("{bad", "'volume_tf' must be a JSON object"),
+    ('{"cube": {"tf": "linear", "tf_points": "garbage"}}', "'volume_tf' for 'cube': transfer function: 'tf_points'"),
+    ('{"cube": {"tf_lo": 3}}', "'volume_tf' for 'cube': 'tf_lo' given but tf='linear' does not use it"),
+    ('{"cube": {"tf": "window", "tf_lo": 0.6, "tf_hi": 0.2}}', "'volume_tf' for 'cube'"),
+])
+def test_a_bad_volume_tf_is_refused_when_given(value, said):
+    """``scene.integrator().set_options(volume_tf=...)`` with malformed JSON or a volume's bad TF was taken
+    (and ``mi.load_dict`` with it loaded); the error came at the first render, far from the call that caused
+    it. Every other option is validated when given: now ``volume_tf`` too (its JSON and each volume's TF
+    options; a ``.json`` TF file and the shape ids, which need the scene, are still checked at the render),
+    and the options in force stay as they were."""
+    from rcq.errors import OptionError
+
+    scene = mi.load_dict(_scene(_blob(8), {"tf": "linear", "tf_points": PTS}))
+    before = scene.integrator().options
+    with pytest.raises(OptionError) as e:
+        scene.integrator().set_options(volume_tf=value)
+    assert said in str(e.value)
+    assert scene.integrator().options == before
+    with pytest.raises(Exception) as e:
+        mi.load_dict(_scene(_blob(8), {"tf": "linear", "tf_points": PTS, "volume_tf": value}))
+    assert said in str(e.value)

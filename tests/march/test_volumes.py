@@ -142,7 +142,8 @@ def test_volume_tf_is_checked():
         s = _scene({"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 0.8,
                     "volume_tf": json.dumps({"middle": "x.json"})}, volumes)
         s.integrator().renderer.grids(s)
-    with pytest.raises(OptionError, match="only 'tf' and"):
+    # refused at load (Mitsuba's parser wraps the plugin's OptionError in a RuntimeError with its text)
+    with pytest.raises((OptionError, RuntimeError), match="only 'tf' and"):
         s = _scene({"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 0.8,
                     "volume_tf": json.dumps({"right": {"shading": "phong"}})}, volumes)
         s.integrator().renderer.grids(s)
@@ -150,7 +151,7 @@ def test_volume_tf_is_checked():
         s = _scene({"type": "raycast", "volume_tf": json.dumps({"right": {"tf": "window", "tf_lo": 0.2,
                                                                             "tf_hi": 0.8}})}, volumes)
         s.integrator().renderer.grids(s)
-    with pytest.raises(OptionError, match="volume_tf"):
+    with pytest.raises((OptionError, RuntimeError), match="volume_tf"):
         s = _scene({"type": "raycast", "volume_tf": "{not json"}, volumes)
         s.integrator().renderer.grids(s)
 
