@@ -225,17 +225,21 @@ def _absorb_gradient(variant: str, mode: str):
     return np.array(dr.grad(params[key]))
 
 
-def _tf_gradient(variant: str, data, res: int, explicit: bool, one_pass: bool = True, **integ):
+def _tf_gradient(variant: str, data, res: int, explicit: bool, one_pass: bool = True, masked=None, **integ):
     """The gradient of sum(w * image) in the TF's colours and opacities (NumPy, concatenated), by the explicit
     TF adjoint (rcq.march.adjoint_tf) or through AD (``VolumeRenderer.tf_explicit``); post-classified, in one
-    pass or after a primal march (``VolumeRenderer.tf_one_pass``)."""
+    pass or after a primal march (``VolumeRenderer.tf_one_pass``); ``masked`` True/False: the one pass's rows
+    by the mask of written rows / zeroed, at any K (``TFAdjoint.MASKED_FROM``, ``MASKED_ROWS``)."""
     import drjit as dr
     import mitsuba as mi
     import numpy as np
 
     import rcq
+    from rcq.march.adjoint_tf import TFAdjoint
 
     rcq.set_variant(variant)
+    if masked is not None:
+        TFAdjoint.MASKED_FROM, TFAdjoint.MASKED_ROWS = (1, 64) if masked else (65, 64)
     options = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF, **integ}
     d = volume_scene(data, res=res, integrator=options)
     d["sensor"]["sampler"] = {"type": "stratified", "sample_count": 1, "jitter": False}
@@ -344,6 +348,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import mitsuba as mi
+    import numpy as np
 
     if args.variant not in mi.variants():
         print(f"device_check: variant {args.variant} is not available here (have: {', '.join(mi.variants())})")
@@ -420,6 +425,14 @@ def main(argv=None) -> int:
             passed = err < 1e-4
             ok &= _record(out, bool(passed), {"tf_one_pass": integ, "max_rel_vs_two_pass": err},
                           f"{args.variant} explicit TF gradient in one pass, {integ}: against two passes {err:.2e}")
+            # the rows by the mask of written rows (uninitialised memory, UInt64 masks) against zeroed rows
+            m, z = (_tf_gradient(args.variant, small, 32, True, masked=flag, **integ) for flag in (True, False))
+            from rcq.march.adjoint_tf import TFAdjoint
+            TFAdjoint.MASKED_FROM, TFAdjoint.MASKED_ROWS = 40, 64  # the defaults again
+            err = float(abs(m - z).max() / abs(z).max())
+            passed = bool(err < 1e-5 and np.isfinite(m).all())
+            ok &= _record(out, passed, {"tf_masked_rows": integ, "max_rel_vs_zeroed": err},
+                          f"{args.variant} one pass, masked rows, {integ}: against zeroed rows {err:.2e}")
     # Gradients keep empty-space skipping where it is exact (rcq.march.skip.empty_blocks, "Gradients"): on the
     # device too the gradient with skipping is the one without (the same terms; atomics add them in any order)
     for integ in ({"order": "post"}, {"order": "pre"}):

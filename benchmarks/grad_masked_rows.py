@@ -22,7 +22,7 @@ def switch(renderer, on: bool) -> None:
     from rcq.march.adjoint_tf import TFAdjoint
 
     renderer.gradient_skip_cache = on
-    TFAdjoint.MASKED_ROWS = 64 if on else 0  # (0: below MASKED_FROM, zeroed rows)
+    TFAdjoint.MASKED_FROM = 40 if on else 65  # (65: zeroed rows, in one pass up to MASKED_ROWS = 64)
 
 
 def main(argv=None) -> int:

@@ -677,10 +677,14 @@ class VolumeRenderer:
         rays = max(dr.width(ray.o), dr.width(ray.d))
         # the linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass")
         # (the colours alone need no rows)
+        # (the opacities: up to TFAdjoint.MASKED_ROWS points, whose rows need no zeroing; beyond, zeroing and
+        # summing 16 bytes per ray and point cost more than the primal march: BENCHMARKS.md, "Rows without
+        # zeroing")
         one_pass = (tf_inputs is not None and plan.opts.order == "post" and self.tf_one_pass
                     and not self.tf_explicit_absolute
                     and ("tf_points_alpha" not in tf_inputs
-                         or TFAdjoint.rows_bytes(plan.opts.tf.points.shape[0], rays) <= self.tf_one_pass_bytes))
+                         or (plan.opts.tf.points.shape[0] <= TFAdjoint.MASKED_ROWS
+                             and TFAdjoint.rows_bytes(plan.opts.tf.points.shape[0], rays) <= self.tf_one_pass_bytes)))
         with dr.suspend_grad():
             if one_pass:  # TF mode (a colour); the final state comes at the replay's end
                 colour, T, acc = True, None, None

@@ -135,9 +135,9 @@ def test_masked_rows_are_the_zeroed_rows_and_unwritten_rows_are_never_read(name,
     with monkeypatch.context() as m:
         m.setattr(TFAdjoint, "_new_rows", nan_rows)
         masked_nan, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
-        m.setattr(TFAdjoint, "MASKED_ROWS", 0)
+        m.setattr(TFAdjoint, "MASKED_FROM", 65)
         zeroed_nan, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
-    monkeypatch.setattr(TFAdjoint, "MASKED_ROWS", 0)
+    monkeypatch.setattr(TFAdjoint, "MASKED_FROM", 65)  # zeroed rows, one pass
     zeroed, _ = _render_grad(integrator, data, True, light=light, jitter_seed=seed)
     assert np.abs(zeroed[1]).max() > 1e-3 and np.all(np.isfinite(masked[1]))
     np.testing.assert_array_equal(masked[1], zeroed[1])
@@ -145,3 +145,18 @@ def test_masked_rows_are_the_zeroed_rows_and_unwritten_rows_are_never_read(name,
     assert np.isnan(zeroed_nan[1]).any()
     for g in (masked[0], masked_nan[0]):
         assert np.abs(g - zeroed[0]).max() <= 1e-6 * np.abs(zeroed[0]).max()
+
+
+def test_more_than_64_points_take_two_passes():
+    """The opacities' one pass stops at ``TFAdjoint.MASKED_ROWS`` = 64 points: beyond, its rows would be
+    zeroed and summed (16 bytes per ray and point), which cost more than the primal march (measured: 128
+    points 3.7 against 3.3 forward renders, 256 points 8.7 against 6.4). 64 points: one march; 65: two; 65
+    with the colours alone: one (no rows)."""
+    from tests.test_gradients_tf_explicit import _points
+
+    data = _data(np.random.default_rng(2))
+    for K, keys, marches in ((64, KEYS, 1), (65, KEYS, 2), (65, (KEYS[0],), 1)):
+        integrator = {"tf": "linear", "tf_points": _points(K, np.random.default_rng(11))}
+        count = []
+        _render_grad(integrator, data, True, keys=keys, count=count)
+        assert len(count) == marches, (K, keys)

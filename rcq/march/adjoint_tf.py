@@ -79,8 +79,13 @@ below the float32 rounding of the two-pass :math:`w_\tau` wherever :math:`|w_\ta
 |Q|)`, and in all below :math:`2^{-51}(\|\delta C\|_1 c_{max} + |\delta T|)\sum_i q_i` per ray (:math:`|P_i|,
 |Q| \le \|\delta C\|_1 c_{max} + |\delta T|`, since :math:`T_{i+1} c_i + C_{\le i} \le c_{max}`
 channel by channel). Nothing is divided (DiffDVR's
-inversion divides by :math:`1 - \alpha`). The rows cost 16 K bytes per ray (K points); above
-:attr:`~rcq.renderer.VolumeRenderer.tf_one_pass_bytes` the renderer keeps two passes. Tested against the
+inversion divides by :math:`1 - \alpha`). The rows cost 16 K bytes per ray (K points). From
+:attr:`TFAdjoint.MASKED_FROM` (40) points they are not zeroed: a ray keeps a 64-bit mask of the points
+whose rows it has written, stores a row where it writes it first and adds after, and the sum over rays
+reads the written rows alone (the same adds in the same order: the zeroed rows' bits). Above
+:attr:`TFAdjoint.MASKED_ROWS` (64) points, or above
+:attr:`~rcq.renderer.VolumeRenderer.tf_one_pass_bytes` of rows, the renderer keeps two passes (zeroing
+and summing the rows of 128 points cost more than the primal march). Tested against the
 AD replay to the same bound as two passes, on near-opaque rays (T below float32's smallest normal) and
 fog (``tests/test_gradients_tf_explicit.py``, ``tests/test_tf_one_pass.py``).
 
