@@ -677,9 +677,8 @@ class VolumeRenderer:
         rays = max(dr.width(ray.o), dr.width(ray.d))
         # the linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass")
         # (the colours alone need no rows)
-        # (the opacities: up to TFAdjoint.MASKED_ROWS points, whose rows need no zeroing; beyond, zeroing and
-        # summing 16 bytes per ray and point cost more than the primal march: BENCHMARKS.md, "Rows without
-        # zeroing")
+        # (the opacities: up to TFAdjoint.MASKED_ROWS points; beyond, writing and summing 16 bytes per ray
+        # and point cost more than the primal march, zeroed or not: BENCHMARKS.md, "Rows without zeroing")
         one_pass = (tf_inputs is not None and plan.opts.order == "post" and self.tf_one_pass
                     and not self.tf_explicit_absolute
                     and ("tf_points_alpha" not in tf_inputs

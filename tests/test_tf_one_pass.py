@@ -149,9 +149,9 @@ def test_masked_rows_are_the_zeroed_rows_and_unwritten_rows_are_never_read(name,
 
 def test_more_than_64_points_take_two_passes():
     """The opacities' one pass stops at ``TFAdjoint.MASKED_ROWS`` = 64 points: beyond, its rows would be
-    zeroed and summed (16 bytes per ray and point), which cost more than the primal march (measured: 128
-    points 3.7 against 3.3 forward renders, 256 points 8.7 against 6.4). 64 points: one march; 65: two; 65
-    with the colours alone: one (no rows)."""
+    zeroed and summed (16 bytes per ray and point), which cost more than the primal march (BENCHMARKS.md,
+    "Rows without zeroing": at 128 and 256 points two passes are the faster). 64 points: one march; 65: two;
+    65 with the colours alone: one (no rows)."""
     from tests.test_gradients_tf_explicit import _points
 
     data = _data(np.random.default_rng(2))
