@@ -165,3 +165,27 @@ def set_variant(variant: str | None = None) -> str:
         )
         raise BackendError(f"could not start variant {variant!r}: {exc}. {hint}") from exc
     return variant
+
+
+#: where Dr.Jit's LLVM backend wants an array that it reads in packets to start (16 float32 lanes)
+DEVICE_ALIGN = 64
+
+
+def device_array(cls, values):
+    """``cls(values)`` (a Dr.Jit array type) from a copy of the NumPy array ``values`` that starts on a
+    :data:`DEVICE_ALIGN`-byte boundary.
+
+    Dr.Jit's LLVM backend maps a NumPy array's memory instead of copying it, and marks it unaligned
+    unless it starts on a multiple of 64 bytes; a gather of adjacent values (``dr.gather(mi.Vector4f,
+    ...)``) from unaligned memory is traced as separate gathers instead of one packet. Where NumPy
+    happened to allocate the array then chose between two kernels (measured: a 64-point TF's segment
+    table, 939 or 932 operations), so a ``params.update()`` could recompile a kernel that should have
+    been reused. Other backends copy the values either way."""
+    import numpy as np
+
+    a = np.ascontiguousarray(values)
+    buf = np.empty(a.nbytes + DEVICE_ALIGN, np.uint8)
+    start = (-buf.ctypes.data) % DEVICE_ALIGN
+    view = buf[start:start + a.nbytes].view(a.dtype).reshape(a.shape)
+    view[...] = a
+    return cls(view)

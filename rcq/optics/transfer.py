@@ -41,6 +41,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.backend import device_array
 from rcq.errors import OptionError, read_json
 
 
@@ -165,7 +166,8 @@ class LinearTF:
         slopes = np.vstack([slopes, np.zeros((1, 4))])  # constant past the last point
         if K >= SEARCH_FROM:  # the segment k of the chain below (the last with v >= x_k), searched
             X = mi.Float(pts[:, 0].astype(np.float32))
-            table = mi.Float(np.hstack([pts[:, 1:], slopes]).astype(np.float32).ravel())  # (K, 8): c, s
+            # (K, 8): c, s; gathered four at a time, so from aligned memory (rcq.backend.device_array)
+            table = device_array(mi.Float, np.hstack([pts[:, 1:], slopes]).astype(np.float32).ravel())
             n = _count_at_most(v, X, K)
             k = dr.maximum(n, 1) - 1
             x_sel = dr.gather(mi.Float, X, k)
