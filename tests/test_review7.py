@@ -332,3 +332,27 @@ def test_a_bad_volume_tf_is_refused_when_given(value, said):
     with pytest.raises(Exception) as e:
         mi.load_dict(_scene(_blob(8), {"tf": "linear", "tf_points": PTS, "volume_tf": value}))
     assert said in str(e.value)
+
+
+@pytest.mark.xfail(strict=True, reason="not fixed (review7 found it late): raycast clips the medium at the "
+                   "sensor's far_clip; volpath applies far_clip to the camera ray's first segment only")
+def test_a_far_clip_inside_the_medium_is_volpaths():
+    """A unit extinction cube [-1, 1]^3 seen along the z axis from z = 4.5 with ``far_clip=4.6``: the clip
+    plane lies 1.1 inside the medium. volpath applies the far clip to the camera ray up to its first surface
+    (the cube's null face at 3.5); the ray it spawns there has no far clip (``spawn_ray``: maxt = inf), so the
+    whole cube attenuates: T = exp(-2) = 0.135 (measured 0.1438 at 4096 spp, sigma 0.0054). raycast clips the
+    medium at 4.6: exp(-1.1) = 0.333. (A near_clip inside a box-shaped medium is a documented deviation:
+    README, "camera inside".)"""
+    import math
+
+    from tests.conftest import grid_scene
+
+    T = mi.ScalarTransform4f
+    cam = {"type": "perspective", "fov": 5, "near_clip": 0.01, "far_clip": 4.6,
+           "film": {"type": "hdrfilm", "width": 3, "height": 3, "rfilter": {"type": "box"}},
+           "sampler": {"type": "independent", "sample_count": 1},
+           "to_world": T().look_at(origin=[0, 0, 4.5], target=[0, 0, 0], up=[0, 1, 0])}
+    d = grid_scene(np.ones((4, 4, 4), np.float32), integrator={"type": "raycast", "termination": 0.0}, sensor=cam,
+                   env=[1.0, 1.0, 1.0])
+    centre = float(np.array(mi.render(mi.load_dict(d)))[1, 1, 0])
+    assert abs(centre - math.exp(-2.0)) < 1e-3, centre
