@@ -236,6 +236,8 @@ def _from_mitsuba(param, like, name: str = "value"):
     arr = np.array(param, dtype=np.float64)
     if isinstance(like, (bool, float, int)) and arr.size != 1:
         raise OptionError(f"raycast: '{name}' takes one value (got {arr.size}: {arr.ravel().tolist()})")
+    if isinstance(like, tuple) and arr.size != len(like):  # a colour: one Color3f (its first 3 numbers were taken)
+        raise OptionError(f"raycast: '{name}' takes one colour ({len(like)} numbers; got {arr.size})")
     if isinstance(like, bool):
         return bool(param[0])
     if isinstance(like, tuple):

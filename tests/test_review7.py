@@ -114,22 +114,29 @@ def test_forward_mode_in_the_shininess_is_finite(order):
 
 
 @pytest.mark.parametrize("key, value", [("samples_per_voxel", [2.0, 3.0]), ("termination", [0.01, 0.2, 0.3]),
-                                        ("jitter", [True, False])])
+                                        ("jitter", [True, False]), ("tf_color", [[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]])])
 def test_several_values_for_a_one_value_option_are_refused_by_name(key, value):
     """``params["integrator.samples_per_voxel"] = mi.Float([2, 3])`` (say, one rate per view meant): the
-    update took the first value silently and rendered with it. Now it is refused naming the option and the
-    count, and the option and its traversed value stay as they were (as other refused values do)."""
+    update took the first value silently and rendered with it; a window TF's ``tf_color`` given two colours
+    took the first three numbers of the six (r0, r1, g0: a colour nobody gave). Now refused naming the
+    option and the count, and the option and its traversed value stay as they were (as other refused values
+    do)."""
     from rcq.errors import OptionError
 
-    scene = mi.load_dict(_scene(_blob(8), {"tf": "linear", "tf_points": PTS, "jitter": True}))
+    tf = {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.6} if key == "tf_color" else {"tf": "linear", "tf_points": PTS}
+    scene = mi.load_dict(_scene(_blob(8), {**tf, "jitter": True}))
     params = mi.traverse(scene)
-    before = getattr(scene.integrator().options, key)
-    params[f"integrator.{key}"] = (mi.Bool if key == "jitter" else mi.Float)(value)
-    with pytest.raises(OptionError, match=rf"'{key}' takes one value \(got {len(value)}"):
+    before = scene.integrator().options.tf.color if key == "tf_color" else getattr(scene.integrator().options, key)
+    kind = mi.Bool if key == "jitter" else mi.Color3f if key == "tf_color" else mi.Float
+    params[f"integrator.{key}"] = kind(*value) if key == "tf_color" else kind(value)
+    said = "takes one colour" if key == "tf_color" else rf"takes one value \(got {len(value)}"
+    with pytest.raises(OptionError, match=rf"'{key}' {said}"):
         params.update()
-    assert getattr(scene.integrator().options, key) == before
+    after = scene.integrator().options.tf.color if key == "tf_color" else getattr(scene.integrator().options, key)
+    assert np.array_equal(np.asarray(after, dtype=np.float64), np.asarray(before, dtype=np.float64))
     shown = mi.traverse(scene)[f"integrator.{key}"]
-    assert dr.width(shown) == 1 and np.array(shown, dtype=np.float64)[0] == np.float32(before)
+    assert dr.width(shown) == 1
+    assert np.array_equal(np.array(shown, dtype=np.float64).ravel(), np.float32(before).ravel().astype(np.float64))
 
 
 @pytest.mark.parametrize("integrator", [{"tf": "linear", "tf_points": PTS}, {}], ids=["post TF", "physical"])
