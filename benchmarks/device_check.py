@@ -257,6 +257,27 @@ def _tf_gradient(variant: str, data, res: int, explicit: bool, one_pass: bool = 
     return np.concatenate([np.array(dr.grad(params[k])).ravel() for k in keys])
 
 
+def _reuse(variant: str, data, **integ) -> bool:
+    """Whether two new values of a traversed option (a Phong coefficient, or f pre-integrated: opaque kernel
+    inputs, review7) launch the same kernels (their hashes)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    scene, frame, _, _ = _render(variant, data, 32, **integ)
+    key = next(k for k in mi.traverse(scene).keys()
+               if k.endswith(".samples_per_voxel" if integ.get("order") == "preintegrated" else ".diffuse"))
+    hashes = []
+    for value in (2.3, 2.7):
+        params = mi.traverse(scene)
+        params[key] = mi.Float(value if key.endswith("voxel") else value / 4)
+        params.update()
+        dr.kernel_history()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+            frame()
+            hashes.append(sorted(h["hash"] for h in dr.kernel_history((dr.KernelType.JIT,))))
+    return hashes[0] == hashes[1]
+
+
 def _record(out, passed: bool, fields: dict, line: str) -> bool:
     """One check: its fields and verdict into ``out["checks"]``, its line printed with ok or FAILED."""
     out["checks"].append({**fields, "passed": passed})
@@ -453,6 +474,10 @@ def main(argv=None) -> int:
         ok &= _record(out, bool(passed), {"absorb_gradient_by_cells": mode, "max_rel_vs_llvm_ad": err},
                       f"{args.variant} absorb gradient by cells ({mode} flush) against llvm_ad_rgb through AD: "
                       f"max |difference| / max |g| {err:.2e}")
+    for integ in ({"shading": "phong"}, {"shading": "phong", "order": "pre"}, {"order": "preintegrated"}):
+        passed = _reuse(args.variant, sphere_density(32), **integ)
+        ok &= _record(out, bool(passed), {"kernel_reuse": integ},
+                      f"{args.variant} two new values of a Phong coefficient / f, {integ}: the same kernels")
     gn, gres = (64, 128) if args.quick else (256, 512)
     _, t_fwd, t_grad = _gradient(args.variant, sphere_density(gn), gres)
     out["timings"].append({"gradient_grid": gn, "image": gres, "forward_s": t_fwd, "image_and_gradient_s": t_grad,
