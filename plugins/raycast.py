@@ -146,7 +146,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # the integrator's key prefix is its id ("integrator" from a dict, object_<address> from XML)
         ours = tuple("." + name for name in sorted(DIFFERENTIABLE)) + (".sigma_t.data", ".sigma_t.value.value")
         with dr.resume_grad():  # mi.render suspends gradients while integrators run
-            asked = [k for k in params.keys() if not k.endswith(ours)
+            # ("." + k: the keys of a traversed sub-object, mi.traverse(scene.integrator()) or of a medium, have
+            # no prefix)
+            asked = [k for k in params.keys() if not ("." + k).endswith(ours)
                      and not (undrawn and k.startswith(undrawn)) and _grad_enabled(params[k])]
         if asked:
             raise OptionError(

@@ -363,3 +363,28 @@ def test_a_far_clip_inside_the_medium_is_volpaths():
                    env=[1.0, 1.0, 1.0])
     centre = float(np.array(mi.render(mi.load_dict(d)))[1, 1, 0])
     assert abs(centre - math.exp(-2.0)) < 1e-3, centre
+
+
+@pytest.mark.parametrize("part", ["integrator", "medium"])
+def test_parameters_of_a_traversed_sub_object_are_differentiated(part):
+    """``params = mi.traverse(scene.integrator())`` (or of the medium, ``mi.traverse(shape.interior_medium())``),
+    a common Mitsuba idiom: the keys have no prefix (``tf_points_alpha``, ``sigma_t.data``). A gradient of
+    them was refused, "gradients are enabled on 'tf_points_alpha', which raycast does not differentiate",
+    while the same message listed integrator.tf_points_alpha as differentiable: the check matched the keys
+    by their suffix after a dot. Now they are differentiated, equal to the whole scene's traversal's
+    gradient (the same kernels: 1e-6)."""
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "termination": 0.0})
+    w = _weights(d)
+    scene = mi.load_dict(d)
+    if part == "integrator":
+        params, key, full = mi.traverse(scene.integrator()), "tf_points_alpha", ALPHA
+    else:
+        params, key, full = mi.traverse(scene.shapes()[0].interior_medium()), "sigma_t.data", DATA
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, seed=0, seed_grad=SG)
+    dr.backward(dr.sum(mi.TensorXf(w) * img))
+    g = np.array(dr.grad(params[key]), dtype=np.float64).ravel()
+    expected = _grad(d, [full], w)
+    assert np.abs(expected).max() > 0.1
+    assert np.abs(g - expected).max() <= 1e-6 * np.abs(expected).max()
