@@ -388,3 +388,34 @@ def test_parameters_of_a_traversed_sub_object_are_differentiated(part):
     expected = _grad(d, [full], w)
     assert np.abs(expected).max() > 0.1
     assert np.abs(g - expected).max() <= 1e-6 * np.abs(expected).max()
+
+
+@pytest.mark.parametrize("interpolation", ["trilinear", "goss"])
+def test_a_moving_camera_reuses_the_pre_classified_shadings_kernels(interpolation):
+    """A turntable or a multi-view fit of a pre-classified Phong scene moves the camera (``mi.traverse`` of
+    the sensor, ``params.update()``) every frame. The classification shades each voxel for the first
+    sensor's view, which it baked into its kernels as literals: every new camera compiled three new
+    classification kernels (measured: 3 of 9 new per frame). Now the view is an opaque input: three camera
+    positions launch the same kernels (after the first move: Mitsuba's camera itself is a literal until
+    first updated), and each image is a fresh scene's at that camera, gradient included (1e-6)."""
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "order": "pre", "shading": "phong", "termination": 0.0,
+                         "interpolation": interpolation}, sun=True)
+    scene = mi.load_dict(d)
+    hashes = []
+    for a in (0.3, 0.5, 0.7, 0.9):
+        origin = [4.5 * np.sin(a), 0.8, 4.5 * np.cos(a)]
+        params = mi.traverse(scene.sensors()[0])
+        params["to_world"] = mi.ScalarTransform4f().look_at(origin=origin, target=[0, 0, 0], up=[0, 1, 0])
+        params.update()
+        with dr.suspend_grad():
+            hashes.append(_kernel_hashes(lambda: mi.render(scene, seed=0)))
+            img = np.array(mi.render(scene, seed=0))
+        moved = {**d, "sensor": {**d["sensor"], "to_world": mi.ScalarTransform4f().look_at(
+            origin=origin, target=[0, 0, 0], up=[0, 1, 0])}}
+        with dr.suspend_grad():
+            ref = np.array(mi.render(mi.load_dict(moved), seed=0))
+        assert np.abs(ref).max() > 0.1 and np.abs(img - ref).max() <= 1e-6, a
+    assert hashes[1] == hashes[2] == hashes[3]
+    w = _weights(moved)
+    fresh = _grad(moved, [ALPHA], w)
+    assert np.abs(_grad(moved, [ALPHA], w, scene=scene) - fresh).max() <= 1e-6 * np.abs(fresh).max()

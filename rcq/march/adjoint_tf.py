@@ -115,7 +115,7 @@ import mitsuba as mi
 
 from rcq.march.adjoint import colour_weight, packet_mode, segment_weights
 from rcq.optics.opacity import TAU_MAX
-from rcq.optics.shade import blinn_phong_factors
+from rcq.optics.shade import blinn_phong_factors, view_vector
 from rcq.volume.classify import voxel_values
 from rcq.volume.gradient import gradient
 from rcq.volume.lookup import PAD, ChannelLookup, corner_weights
@@ -591,7 +591,7 @@ def voxel_shading(grid, opts, lights, view, v=None, g=None, x=None):
     fixed as the classification fixes it), 4 per voxel (r, g, b, 0: one packet gather)."""
     if v is None:
         v, g, x = voxel_values(grid, opts, PAD)
-    m, _ = blinn_phong_factors(g, mi.Vector3f(*view), x, lights, opts.phong)
+    m, _ = blinn_phong_factors(g, view_vector(view), x, lights, opts.phong)
     m = dr.detach(mi.Color3f(m))
     flat = _per_voxel([m[c] for c in range(3)])
     dr.eval(flat)
@@ -612,7 +612,7 @@ def classification_adjoint(grid, opts, lights, view, tf, color, alpha, grad_rgba
     k, k1, t, raw_c, _raw_a = tf.lookup_arrays(v, color, alpha)
     m = 1.0
     if opts.shading == "phong":
-        m, _ = blinn_phong_factors(g, mi.Vector3f(*view), x, lights, opts.phong)
+        m, _ = blinn_phong_factors(g, view_vector(view), x, lights, opts.phong)
         m = dr.detach(m)
     n = dr.width(v)
     idx = dr.arange(mi.UInt32, n) * 4

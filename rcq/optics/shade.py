@@ -65,6 +65,13 @@ class Light:
         return delta / np.sqrt(r2), E / r2
 
 
+def view_vector(view) -> "mi.Vector3f":
+    """A fixed view direction (three Python numbers) as opaque kernel inputs, not literals: the
+    pre-classified shading's classification kernels are the same for every camera (a turntable, a
+    multi-view fit), as the lights' are (:meth:`Light.at`)."""
+    return mi.Vector3f(*(dr.opaque(mi.Float, float(c)) for c in view))
+
+
 def _specular_on(phong) -> bool:
     """Whether the specular term is traced: a Python coefficient > 0, or any Dr.Jit one (a differentiated
     coefficient keeps its term, whose derivative exists at 0 too)."""

@@ -21,7 +21,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.optics.shade import blinn_phong, blinn_phong_ref
+from rcq.optics.shade import blinn_phong, blinn_phong_ref, view_vector
 from rcq.options import RaycastOptions
 from rcq.volume.gradient import gradient, gradient_ref
 from rcq.volume.grid import Grid
@@ -136,7 +136,7 @@ def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view, pad: int = 0
     else:
         v, g = tex.eval(u)[0], None
     color, alpha = _classify_value(opts.tf, v, g, grid.voxel_length)
-    V = mi.Vector3f(*view)
+    V = view_vector(view)
     color = _shade(opts, color, g, V, x, lights)
     if opts.storage_bits:
         color, alpha = _store(color, alpha, opts.storage_bits, opts.alpha_encoding)
