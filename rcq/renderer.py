@@ -338,7 +338,10 @@ class VolumeRenderer:
         physical = self.options.tf is None
         constants = tuple((float(p["scale"]) if "scale" in p else 1.0,
                            tuple(np.array(p["albedo.value.value"], dtype=np.float64).ravel().tolist())
-                           if physical and "albedo.value.value" in p else None) for p in media)
+                           if physical and "albedo.value.value" in p else None,
+                           # the phase function's g (Henyey-Greenstein): it scatters in physical mode alone
+                           float(np.array(p["phase_function.g"]).ravel()[0])
+                           if physical and "phase_function.g" in p else None) for p in media)
         key = (id(scene), tuple(float(t[0]) if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
                                 else t.array.index for t in tensors), constants)
         if self._grid is None or key != self._grid_key:

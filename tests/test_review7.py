@@ -419,3 +419,31 @@ def test_a_moving_camera_reuses_the_pre_classified_shadings_kernels(interpolatio
     w = _weights(moved)
     fresh = _grad(moved, [ALPHA], w)
     assert np.abs(_grad(moved, [ALPHA], w, scene=scene) - fresh).max() <= 1e-6 * np.abs(fresh).max()
+
+
+@pytest.mark.parametrize("with_data", [False, True], ids=["g alone", "g and new data"])
+def test_the_phase_functions_g_changed_by_params_update_is_rendered(with_data):
+    """Physical single scattering with a Henyey-Greenstein phase function: ``params["...phase_function.g"] =
+    0.7; params.update()`` (g from 0) left the image as it was (max |difference| 0.17 to a fresh scene with
+    g = 0.7): the grid was keyed by its data, scale and albedo, not g, and new data kept the old grid's g.
+    Now the image is a fresh scene's with the new g (and data), within 1e-6."""
+    def scene_dict(g, data):
+        d = _scene(data, {}, sun=True)
+        d["cube"]["interior"].update({"albedo": 0.8, "phase": {"type": "hg", "g": g}})
+        return d
+
+    data = _blob() * 3
+    scene = mi.load_dict(scene_dict(0.0, data))
+    with dr.suspend_grad():
+        before = np.array(mi.render(scene, seed=0))
+    params = mi.traverse(scene)
+    params["cube.interior_medium.phase_function.g"] = 0.7
+    if with_data:
+        data = data * 0.8
+        params[DATA] = mi.TensorXf(data[..., None])
+    params.update()
+    with dr.suspend_grad():
+        img = np.array(mi.render(scene, seed=0))
+        ref = np.array(mi.render(mi.load_dict(scene_dict(0.7, data)), seed=0))
+    assert np.abs(ref - before).max() > 0.05
+    assert np.abs(img - ref).max() <= 1e-6

@@ -259,16 +259,29 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     data = data[..., 0]
     _check_finite(data)
     old.lookup = old._rows = None  # free the old storage before the new one is made
-    # the medium's constant albedo read again, as the scale (params.update() of either)
+    # the medium's constant albedo and phase function read again, as the scale (params.update() of each)
     albedo, albedo_rgb = _albedo(params, old.albedo)
+    phase_name, phase_g = _phase(med, params)
     grid = Grid(data=data, to_local=old.to_local, scale=_scale(params),
                 albedo=albedo, albedo_rgb=albedo_rgb, shape_id=old.shape_id, wrap=old.wrap, filter=old.filter,
-                shape=old.shape, shapes=[old.shape], medium=med, phase_g=old.phase_g, phase_name=old.phase_name,
+                shape=old.shape, shapes=[old.shape], medium=med, phase_g=phase_g, phase_name=phase_name,
                 packed=old.packed)
     grid.signature, grid.checked_alone = old.signature, True
     del data
     grid.store(data_format)
     return grid
+
+
+def _phase(med, params):
+    """``(name, g)`` of the medium's phase function: g 0 (isotropic) or Henyey-Greenstein's, None for one
+    raycast does not know."""
+    phase_name = med.phase_function().class_name()
+    phase_g = None
+    if phase_name == "IsotropicPhaseFunction":
+        phase_g = 0.0
+    elif phase_name == "HGPhaseFunction" and "phase_function.g" in params:
+        phase_g = float(np.array(params["phase_function.g"]).ravel()[0])
+    return phase_name, phase_g
 
 
 def _scale(params) -> float:
@@ -324,12 +337,7 @@ def _grid_of(shape, data_format: str) -> Grid:
     _check_finite(data)
     albedo, albedo_rgb = _albedo(params, None)
     scale = _scale(params)
-    phase_name = med.phase_function().class_name()
-    phase_g = None
-    if phase_name == "IsotropicPhaseFunction":
-        phase_g = 0.0
-    elif phase_name == "HGPhaseFunction" and "phase_function.g" in params:
-        phase_g = float(np.array(params["phase_function.g"]).ravel()[0])
+    phase_name, phase_g = _phase(med, params)
     grid = Grid(
         data=data,
         to_local=to_local if homogeneous else grid_to_local(params, "sigma_t.data"),
