@@ -328,7 +328,8 @@ class VolumeRenderer:
     def grids(self, scene) -> list[Grid]:
         """The scene's grids, one per medium in the order of their shapes, rebuilt when the scene or its
         data changed."""
-        media = [mi.traverse(shape.interior_medium()) for shape in volume_shapes(scene)]
+        shapes = volume_shapes(scene)
+        media = [mi.traverse(shape.interior_medium()) for shape in shapes]
         tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value") if k in p]
         # a new data array has a new JIT index; a homogeneous sigma_t (one value) is keyed by its value
         # the media's scale and constant albedo too: params.update() of either changes the image (a Python
@@ -342,8 +343,11 @@ class VolumeRenderer:
                            # the phase function's g (Henyey-Greenstein): it scatters in physical mode alone
                            float(np.array(p["phase_function.g"]).ravel()[0])
                            if physical and "phase_function.g" in p else None) for p in media)
+        # the shapes' boxes: a shape moved or resized by params.update() (its vertex_positions) changes the
+        # medium's extent and whether the box test suffices (_box_path)
+        boxes = tuple(tuple(float(c) for c in (*sh.bbox().min, *sh.bbox().max)) for sh in shapes)
         key = (id(scene), tuple(float(t[0]) if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
-                                else t.array.index for t in tensors), constants)
+                                else t.array.index for t in tensors), constants, boxes)
         if self._grid is None or key != self._grid_key:
             # the same scene with new data: its gridvolumes' placements are kept (rcq.volume.grid._rebound)
             previous = self._grids if self._grid_key is not None and key[0] == self._grid_key[0] else None

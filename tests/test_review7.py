@@ -447,3 +447,30 @@ def test_the_phase_functions_g_changed_by_params_update_is_rendered(with_data):
         ref = np.array(mi.render(mi.load_dict(scene_dict(0.7, data)), seed=0))
     assert np.abs(ref - before).max() > 0.05
     assert np.abs(img - ref).max() <= 1e-6
+
+
+@pytest.mark.parametrize("integrator", [{"tf": "linear", "tf_points": PTS}, {}], ids=["post TF", "physical"])
+def test_a_medium_shape_resized_by_params_update_is_rendered(integrator):
+    """The medium's ``cube`` narrowed to half its width along x through ``mi.traverse`` (its
+    ``vertex_positions``) and ``params.update()``, the grid left as it was: volpath's medium is then the
+    narrower cube's inside. raycast rendered the same image as before (0.60 from a fresh scene with the
+    narrow cube, TF mode; 0.36 physical): the grid was keyed by its data and constants, so it kept treating
+    the whole grid box as the medium (the box test, ``_box_path``). Now the shapes' boxes are in the key: the
+    image is the fresh scene's (1e-6)."""
+    data = _blob() * 2
+    d = _scene(data, integrator)
+    scene = mi.load_dict(d)
+    with dr.suspend_grad():
+        before = np.array(mi.render(scene, seed=0))
+    params = mi.traverse(scene)
+    xyz = np.array(params["cube.vertex_positions"], dtype=np.float32)
+    xyz[0::3] *= 0.5  # x of every vertex (a flat x, y, z array)
+    params["cube.vertex_positions"] = mi.Float(xyz)
+    params.update()
+    narrow = _scene(data, integrator)
+    narrow["cube"]["to_world"] = mi.ScalarTransform4f().scale([0.5, 1.0, 1.0])  # the cube alone, not the grid
+    with dr.suspend_grad():
+        img = np.array(mi.render(scene, seed=0))
+        ref = np.array(mi.render(mi.load_dict(narrow), seed=0))
+    assert np.abs(ref - before).max() > 0.1
+    assert np.abs(img - ref).max() <= 1e-6
