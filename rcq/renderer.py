@@ -265,6 +265,8 @@ class VolumeRenderer:
         self.gradient_arrays: dict = {}
         #: (grid key, the padded voxels' values): :meth:`_padded_values`
         self._voxel_values = None
+        #: (key, the padded voxels' TF segments): :meth:`_voxel_segments`
+        self._segments = None
         #: the sensor whose rays are traced (the plugin sets it for gradients, from ``mi.render(scene,
         #: sensor=...)``): its ``medium`` says whether the camera starts inside a volume (unless ``sample``
         #: is given the camera's medium, as Mitsuba's render gives it); None: the scene's first sensor.
@@ -666,11 +668,11 @@ class VolumeRenderer:
         (:mod:`rcq.march.adjoint`) walks the same segments with the same
         ``sampler`` state (a clone serves the primal) and back-propagates.
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
-        primal = None
+        primal = classified = None
         inputs = self.gradient_inputs(scene)  # once (it traverses the medium)
         if plan is None:
-            plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold,
-                                      classified=self._classified_for_gradient(scene, inputs))
+            classified = self._classified_for_gradient(scene, inputs)
+            plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold, classified=classified)
             primal = self._forward_primal(scene, inputs)
         keep = {}
         tf_inputs = self._tf_explicit_inputs(inputs, plan)
@@ -722,9 +724,9 @@ class VolumeRenderer:
                 direct = None
                 if self.pre_direct and tf_inputs <= set(TF_ARRAYS):
                     tf = plan.opts.tf  # the classification's adjoint at the replay's flush (no grid of gradients)
-                    v, m = self._padded_values(plan.grid, plan.opts, *self._lights_and_view(scene))
-                    direct = voxel_segments(plan.grid, plan.opts, tf._tf, tf._color, tf._alpha, v, m,
-                                            dr.detach(rgba.array) if goss else None)
+                    lights, view = self._lights_and_view(scene)
+                    v, m = self._padded_values(plan.grid, plan.opts, lights, view)
+                    direct = self._voxel_segments(plan, tf, v, m, rgba, goss, classified is not None)
                 replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
                                        absolute=self.tf_explicit_absolute, direct=direct)
                 plan = dataclasses.replace(plan, classify=classify)
@@ -827,6 +829,23 @@ class VolumeRenderer:
             dr.eval(v, m)
             self._voxel_values = (key, (v, m))
         return self._voxel_values[1]
+
+    def _voxel_segments(self, plan, tf, v, m, rgba, goss: bool, verified: bool):
+        """:func:`rcq.march.adjoint_tf.voxel_segments` of the padded voxels, kept while the voxels' values
+        (:meth:`_padded_values`), the TF and the classified grid are the same: several views' gradients at
+        one TF (a fit's iteration over its views) classify the voxels' segments once. Kept only where the
+        gradient marches the forward's classified grid (``verified``: :meth:`_classified_for_gradient` has
+        checked that the traversed arrays hold the options' TF), else computed afresh."""
+        key = (self._voxel_values[0] if self._voxel_values is not None else None, tf.points.tobytes(), goss,
+               rgba.array.index if goss else None, v.index, None if m is None else m.index)
+        if verified and self._segments is not None and self._segments[0] == key:
+            return self._segments[1]
+        self._segments = None
+        out = voxel_segments(plan.grid, plan.opts, tf._tf, tf._color, tf._alpha, v, m,
+                             dr.detach(rgba.array) if goss else None)
+        if verified:
+            self._segments = (key, out)
+        return out
 
     def _tf_explicit_inputs(self, inputs, plan) -> set | None:
         """The parameters asked, where the explicit adjoint applies (a linear TF, post-classified or

@@ -153,3 +153,35 @@ def test_the_forward_skip_flags_serve_the_gradient_and_are_not_rebuilt(monkeypat
     g_old = _gradient(old, p_old, w)
     assert calls == []
     assert np.abs(g_old - g[0]).max() <= 1e-5 * np.abs(g[0]).max()
+
+
+@pytest.mark.parametrize("extra", [{}, {"shading": "phong"}, {"interpolation": "goss"}],
+                         ids=["unshaded", "phong", "goss"])
+def test_the_voxels_segments_serve_every_gradient_at_one_tf(monkeypatch, extra):
+    """The flush's per-voxel TF segments (``voxel_segments``: a pass over every padded voxel) are kept while
+    the voxels, the TF and the classified grid stay the same (several views' gradients at one TF): one pass
+    for three gradients, the same gradients as computed afresh; a new TF (``params.update()``) computes them
+    again, and so does every gradient where the forward's classified grid is not reused (the traversed arrays
+    are then not checked against the options' TF)."""
+    calls = _count_calls(monkeypatch, "voxel_segments")
+    w = mi.TensorXf(np.random.default_rng(3).uniform(-1, 1, (14, 16, 3)).astype(np.float32))
+    scene, params = _scene(True, **extra)
+    g = [_gradient(scene, params, w) for _ in range(3)]
+    assert len(calls) == 1
+    fresh, p_fresh = _scene(False, **extra)
+    g_fresh = _gradient(fresh, p_fresh, w)
+    assert len(calls) == 2
+    for gi in g:
+        assert np.abs(gi - g_fresh).max() <= 1e-5 * np.abs(g_fresh).max()
+    _gradient(fresh, p_fresh, w)
+    assert len(calls) == 3  # not reused, not kept
+    params[KEYS[1]] = params[KEYS[1]] * 0.5
+    params.update()
+    g_new = _gradient(scene, params, w)
+    assert len(calls) == 4
+    other, p_other = _scene(True, **extra)
+    p_other[KEYS[1]] = p_other[KEYS[1]] * 0.5
+    p_other.update()
+    g_other = _gradient(other, p_other, w)
+    assert np.abs(g_new - g_other).max() <= 1e-5 * np.abs(g_other).max()
+    assert np.abs(g_new - g[0]).max() > 1e-3 * np.abs(g[0]).max()
