@@ -474,3 +474,29 @@ def test_a_medium_shape_resized_by_params_update_is_rendered(integrator):
         ref = np.array(mi.render(mi.load_dict(narrow), seed=0))
     assert np.abs(ref - before).max() > 0.1
     assert np.abs(img - ref).max() <= 1e-6
+
+
+@pytest.mark.parametrize("env", ["constant", "envmap"])
+def test_a_new_phase_g_reuses_the_kernels(env):
+    """Once a new g is rendered (the test above), a sweep or fit of g through ``params.update()`` compiled a
+    new scattering kernel per value: Henyey-Greenstein's constants (and the environment's HG sampling) were
+    literals. Now opaque: three values of g launch the same kernels (hashes), each image a fresh scene's."""
+    def scene_dict(g):
+        d = _scene(_blob() * 3, {"termination": 0.0}, sun=True, env=env)
+        d["cube"]["interior"].update({"albedo": 0.8, "phase": {"type": "hg", "g": g}})
+        return d
+
+    scene = mi.load_dict(scene_dict(0.2))
+    with dr.suspend_grad():
+        mi.render(scene, seed=0)  # the grid read (its placement probed) once
+    hashes = []
+    for g in (0.3, 0.5, -0.4):
+        params = mi.traverse(scene)
+        params["cube.interior_medium.phase_function.g"] = g
+        params.update()
+        with dr.suspend_grad():
+            hashes.append(_kernel_hashes(lambda: mi.render(scene, seed=0)))
+            img = np.array(mi.render(scene, seed=0))
+            ref = np.array(mi.render(mi.load_dict(scene_dict(g)), seed=0))
+        assert np.abs(img - ref).max() <= 1e-6, g
+    assert hashes[0] == hashes[1] == hashes[2]

@@ -79,7 +79,7 @@ from rcq.errors import OptionError
 from rcq.march import segments
 from rcq.march.extent import next_medium
 from rcq.march.intervals import unit_box_interval
-from rcq.optics.phase import hg
+from rcq.optics.phase import hg, opaque
 from rcq.volume.grid import Grid
 
 
@@ -344,8 +344,12 @@ def sample_hg(wi, g: float, u):
     if abs(g) < 1e-7:
         cos_theta = 1.0 - 2.0 * u.x
     else:
-        sqr = (1.0 - g * g) / (1.0 - g + 2.0 * g * u.x)
-        cos_theta = (1.0 + g * g - sqr * sqr) / (2.0 * g)
+        # g's constants opaque (a new g reuses the kernel), the same operations as with literals
+        # (Dr.Jit turns a division by a literal into a product with its float32 reciprocal: kept)
+        inv = float(np.float32(1.0) / np.float32(2.0 * g))
+        c1, c2, c3, c4, c5 = (opaque(u.x, v) for v in (1.0 - g * g, 1.0 - g, 2.0 * g, 1.0 + g * g, inv))
+        sqr = c1 / (c2 + c3 * u.x)
+        cos_theta = (c4 - sqr * sqr) * c5
     sin_theta = dr.safe_sqrt(1.0 - cos_theta * cos_theta)
     sin_phi, cos_phi = dr.sincos(2.0 * dr.pi * u.y)
     return mi.Frame3f(mi.Vector3f(wi)).to_world(mi.Vector3f(sin_theta * cos_phi, sin_theta * sin_phi, -cos_theta))

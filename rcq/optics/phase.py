@@ -20,8 +20,16 @@ def hg(cos_theta, g: float):
     """Henyey-Greenstein phase function (g = 0: isotropic)."""
     if g == 0.0:
         return INV_4PI + 0.0 * cos_theta
-    denom = 1.0 + g * g + 2.0 * g * cos_theta
-    return (1.0 - g * g) * INV_4PI / (denom * dr.sqrt(denom))
+    # g's constants as opaque values (kernel inputs): a new g (params.update()) reuses the compiled kernel;
+    # the same float32 constants as literals, the same operations
+    one_gg, two_g, k = (opaque(cos_theta, v) for v in (1.0 + g * g, 2.0 * g, (1.0 - g * g) * INV_4PI))
+    denom = one_gg + two_g * cos_theta
+    return k / (denom * dr.sqrt(denom))
+
+
+def opaque(like, value: float):
+    """``value`` as an opaque Dr.Jit scalar of ``like``'s type (a kernel input, not a literal)."""
+    return dr.opaque(type(like), value) if dr.is_array_v(like) else value
 
 
 def hg_ref(cos_theta, g: float):
