@@ -358,7 +358,7 @@ class TFAdjoint(_RunSums):
             add = active
             if touched is not None:  # (k1 = k at the last point: the second write adds to the first)
                 U64 = type(touched)
-                bit = U64(1) << U64(idx)
+                bit = U64(1) << U64(idx & 63)  # (inactive lanes hold NO_SEGMENT: no shift past the word)
                 first = (touched & bit) == U64(0)
                 dr.scatter(self.rows, mi.Vector2d(U, V), row, active & first)
                 add = active & ~first
