@@ -6,6 +6,13 @@ trilinear interpolant (:mod:`rcq.march.exact`): no sampling error along the
 ray, the same pixel sampling as any other integrator given the same sampler
 and seed. Only for absorption-only scenes (emission is not modelled); other
 shapes are not drawn.
+
+The medium is where volpath has it: inside its shape, clipped to the
+medium's box, with the camera inside when the rendered sensor's medium is
+this one. A ``cube`` on the grid's box is the box itself; any other shape
+(a sphere, a mesh, a cube larger or rotated against the grid) takes its
+pieces from :func:`rcq.march.extent.medium_intervals` (the geometry shared
+with ``raycast``; the integral over each piece is this module's own).
 """
 
 from __future__ import annotations
@@ -15,7 +22,8 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import OptionError
-from rcq.march.exact import optical_depth_exact
+from rcq.march.exact import optical_depth_exact, optical_depth_exact_between
+from rcq.march.extent import medium_intervals, shape_is_grid_box
 from rcq.volume.grid import find_grid
 
 if mi.variant() is None:
@@ -34,6 +42,7 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         if given:
             raise OptionError(f"rcq_exact: takes no options (got {', '.join(map(repr, given))})")
         self._grid = None
+        self._box = True
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         if self._grid is None:
@@ -41,9 +50,23 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
             if self._grid.wrap != "clamp" or self._grid.filter != "trilinear":
                 raise OptionError(f"rcq_exact integrates a clamped trilinear gridvolume; this one's wrap_mode "
                                   f"is {self._grid.wrap!r}, its filter_type {self._grid.filter!r}")
+            if len(self._grid.shapes) > 1:
+                raise OptionError("rcq_exact integrates one medium in one shape; this medium is the interior "
+                                  f"of {len(self._grid.shapes)} shapes")
+            self._box = shape_is_grid_box(self._grid.shape, self._grid.to_world)
         o = np.array(ray.o, dtype=np.float64).T
         d = np.array(ray.d, dtype=np.float64).T
-        T = mi.Float(np.exp(-optical_depth_exact(self._grid, o, d)).astype(np.float32))
+        if self._box:
+            tau = optical_depth_exact(self._grid, o, d)
+        else:  # the shape's inside, clipped to the medium's box, as volpath has it
+            g = self._grid
+            inside0 = medium is not None and medium.ptr == g.medium.ptr
+            pieces = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
+            tau = np.zeros(o.shape[0])
+            for t_in, t_out in pieces:
+                tau += optical_depth_exact_between(g, o, d, np.array(dr.maximum(t_in, 0.0), dtype=np.float64),
+                                                   np.array(t_out, dtype=np.float64))
+        T = mi.Float(np.exp(-tau).astype(np.float32))
         L = dr.zeros(mi.Spectrum, dr.width(ray.d))
         env = scene.environment()
         if env is not None:

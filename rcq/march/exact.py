@@ -45,8 +45,32 @@ def _local_interval(grid: Grid, o, d, maxt):
 
 
 def optical_depth_exact(grid: Grid, o: np.ndarray, d: np.ndarray, maxt=np.inf) -> np.ndarray:
-    """tau = scale * integral of sigma_t along rays o + t d (N, 3), world units, float64."""
+    """tau = scale * integral of sigma_t along rays o + t d (N, 3), world units, float64, over the grid's box."""
     a, b, t0, t1 = _local_interval(grid, o, d, maxt)
+    return _integrate(grid, a, b, t0, t1)
+
+
+def optical_depth_exact_between(grid: Grid, o: np.ndarray, d: np.ndarray, t0: np.ndarray,
+                                t1: np.ndarray) -> np.ndarray:
+    """tau = scale * integral of sigma_t along rays o + t d from t0 to t1 (N,; nothing where t1 <= t0 or
+    either is not finite), float64: the pieces of a medium whose shape is not the grid's box. The world
+    ray's t is the unit-cube frame's (``to_local`` is affine), and beyond the box the clamped interpolant
+    is constant along the axes it clamps, so the same breaks at the centre planes keep every piece a
+    cubic: still exact."""
+    o = np.asarray(o, dtype=np.float64)
+    d = np.asarray(d, dtype=np.float64)
+    M = grid.to_local
+    a = o @ M[:3, :3].T + M[:3, 3]
+    b = d @ M[:3, :3].T
+    t0 = np.asarray(t0, dtype=np.float64)
+    t1 = np.asarray(t1, dtype=np.float64)
+    ok = np.isfinite(t0) & np.isfinite(t1) & (t1 > t0)
+    t0 = np.where(ok, t0, 0.0)
+    return _integrate(grid, a, b, t0, np.where(ok, t1, 0.0))
+
+
+def _integrate(grid: Grid, a, b, t0, t1) -> np.ndarray:
+    """The sum of Gauss-Legendre pairs between the centre-plane crossings (module docstring)."""
     breaks = [t0[:, None], t1[:, None]]
     for k, n in enumerate(grid.resolution):
         centres = (np.arange(n) + 0.5) / n

@@ -1,0 +1,72 @@
+r"""A user's review (sixth): one's own Mitsuba scenes, scans and command lines.
+
+Each test reproduces a bug found by bringing scenes written the way other Mitsuba users write them
+(the medium in a sphere, a cube that is not the grid's box, odd films and cameras), one's own scans and
+the CLI on them; its docstring says what the user did and what went wrong before the fix.
+"""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+from mitsuba import ScalarTransform4f as T
+
+SIGMA, SCALE, RADIUS = 0.8, 1.5, 0.9
+
+
+def _sphere_scene(integrator: str, grid_to_world=None):
+    """A constant 2x2x2 grid (every value SIGMA, so the trilinear lookup is SIGMA everywhere, beyond the
+    box too: clamped) in a sphere of radius RADIUS at the origin, under a unit sky, grid box [-1, 1]^3
+    (or ``grid_to_world``)."""
+    to_world = grid_to_world if grid_to_world is not None else T().translate(-1).scale(2)
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": integrator},
+        "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4},
+                   "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])},
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+        "ball": {"type": "sphere", "radius": RADIUS, "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": SCALE, "sigma_t": {
+                     "type": "gridvolume", "to_world": to_world,
+                     "data": mi.TensorXf(np.full((2, 2, 2, 1), SIGMA, np.float32))}}}})
+
+
+def _sample(scene, o, d, medium=None):
+    """The integrator's radiance for the rays o + t d (N, 3) as Mitsuba's render calls it."""
+    integrator = scene.integrator()
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(0, len(o))
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, k].astype(np.float32)) for k in range(3)]),
+                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    L, _, _ = integrator.sample(scene, sampler, ray, medium, True)
+    return np.array(mi.Color3f(L), dtype=np.float64).T
+
+
+def test_rcq_exact_integrates_inside_the_sphere_not_over_the_grids_box():
+    """The user put the medium in a ``sphere`` (as Mitsuba's volume tutorials do) and ran ``rcq compare``
+    on it: the "reference (raycast f=64) against exact float64" line said RMSE 0.215, because
+    ``rcq_exact`` integrated over the grid's whole box [-1, 1]^3 whatever the shape (on a random grid in a
+    sphere, a rotated cube or a cube larger than the grid: 0.08 to 0.10 mean off volpath, raycast 0.005).
+    Now it integrates over the medium's pieces as volpath has them (inside the shape, the camera inside
+    when the sensor's medium is this one). Analytic: the grid is constant, so a ray at distance b from the
+    centre crosses the chord 2 sqrt(R^2 - b^2), T = exp(-scale sigma chord); from the centre, the radius R.
+    Rays through the box but outside the sphere see the sky (T = 1). Before: a ray at b = 0 gave
+    exp(-1.5 * 0.8 * 2) (the box's 2, not the chord's 1.8) and b = 0.95 gave 0.09 instead of 1."""
+    scene = _sphere_scene("rcq_exact")
+    b = np.array([0.0, 0.3, 0.6, 0.85, 0.95, 1.2])
+    o = np.stack([b, np.zeros_like(b), np.full_like(b, 5.0)], axis=1)
+    d = np.tile([0.0, 0.0, -1.0], (len(b), 1))
+    chord = 2 * np.sqrt(np.maximum(RADIUS**2 - b**2, 0.0))
+    expected = np.exp(-SCALE * SIGMA * chord)
+    got = _sample(scene, o, d)
+    assert np.abs(got - got[:, :1]).max() == 0.0
+    # Mitsuba's ray offsets at each interface (about 9e-5 (1 + |p|) along the normal, more along a grazing
+    # ray; rcq.analysis.offsets) shorten the chord by up to 4e-4 here: chords within 1e-3
+    assert np.abs(np.log(got[:, 0]) / (-SCALE * SIGMA) - chord).max() < 1e-3, (got[:, 0], expected)
+    # the camera inside the ball (the sensor's medium is the ball's): every ray crosses R
+    medium = scene.shapes()[0].interior_medium()
+    dirs = np.random.default_rng(2).normal(size=(16, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    inside = _sample(scene, np.zeros((16, 3)), dirs, medium=medium)
+    assert np.abs(np.log(inside) / (-SCALE * SIGMA) - RADIUS).max() < 1e-3
+    # and raycast, checked the same way, agrees with it (the same pieces; a constant's quadrature is exact)
+    assert np.abs(_sample(_sphere_scene("raycast"), o, d) - got).max() < 1e-5
