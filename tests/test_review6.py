@@ -70,3 +70,29 @@ def test_rcq_exact_integrates_inside_the_sphere_not_over_the_grids_box():
     assert np.abs(np.log(inside) / (-SCALE * SIGMA) - RADIUS).max() < 1e-3
     # and raycast, checked the same way, agrees with it (the same pieces; a constant's quadrature is exact)
     assert np.abs(_sample(_sphere_scene("raycast"), o, d) - got).max() < 1e-5
+
+
+def _levels():
+    """A scan's few-level segmentation (0 outside, then 1, 2, 3 towards the centre), 20 x 24 x 10."""
+    x, y, z = np.mgrid[-1:1:20j, -1:1:24j, -1:1:10j]
+    return np.clip(np.round((0.8 - (x * x + y * y + z * z)) * 4), 0, 3)
+
+
+def test_a_data_relative_preset_does_not_depend_on_the_datas_units():
+    """The user rendered a few-level map in SI units (values k * 1e-9, as an ADC map in m^2/s is stored)
+    with the default data-relative preset (``mr-generic``, percentiles of the voxels above the minimum):
+    the whole grid's box came out opaque (24^2 render, opacity 0.27 against 0.067 for the same map in
+    units of 1, 1e3 ... 1e15; 1e-6 gave 0.031). Percentiles that tie (few levels) are nudged apart by
+    1e-6 of the data's span, but the span was floored at 1: at 1e-9 the nudges pushed the opacity ramp
+    below the background's 0, where every voxel took opacity. Now the nudges scale with the data (the
+    foreground's range, a mask's step, 1 only for a constant volume): the resolved TF of the map times s
+    is s times that of the map (to float32 rounding), for s from 1e-9 to 1e9, and stays within the data."""
+    from rcq.scan import presets
+
+    base = _levels()
+    ref, _ = presets.resolve(presets.load("mr-generic"), base.astype(np.float32))
+    for s in (1e-9, 1e-6, 1e-3, 1e3, 1e9):
+        tf, _ = presets.resolve(presets.load("mr-generic"), (base * s).astype(np.float32))
+        assert tf.points[:, 0].min() >= 0.0, s  # the background (0) takes no opacity
+        np.testing.assert_allclose(tf.points[:, 0] / s, ref.points[:, 0], rtol=1e-6, err_msg=str(s))
+        np.testing.assert_allclose(tf.points[:, 1:], ref.points[:, 1:], atol=1e-6)

@@ -107,7 +107,9 @@ def _percentiles(data: np.ndarray, ps) -> np.ndarray:
     if np.any(ps < 0) or np.any(ps > 100):
         raise OptionError(f"preset: percentiles must lie in [0, 100] (got {ps.tolist()})")
     vals = np.percentile(fg, ps)
-    span = max(float(fg.max() - fg.min()), 1.0)
+    # the nudges' scale is the data's own (a data-relative preset must not depend on the units): the
+    # foreground's range, a mask's step above its background, 1 for a constant volume
+    span = float(fg.max() - fg.min()) or float(fg.max() - lo) or 1.0
     for i in range(1, len(vals)):  # few distinct values make percentiles equal: keep them increasing
         if ps[i] == ps[i - 1]:
             vals[i] = vals[i - 1]
