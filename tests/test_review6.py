@@ -96,3 +96,47 @@ def test_a_data_relative_preset_does_not_depend_on_the_datas_units():
         assert tf.points[:, 0].min() >= 0.0, s  # the background (0) takes no opacity
         np.testing.assert_allclose(tf.points[:, 0] / s, ref.points[:, 0], rtol=1e-6, err_msg=str(s))
         np.testing.assert_allclose(tf.points[:, 1:], ref.points[:, 1:], atol=1e-6)
+
+
+def _blob_scene(s: float, integrator: dict):
+    """A smooth blob (values s * exp(-4 r^2), 12^3 in [-1, 1]^3) under a directional light, raycast
+    ``integrator`` options; orthographic camera, 12^2 pixels, pixel centres only (box filter, spp 1 at
+    the same seed)."""
+    x, y, z = np.mgrid[-1:1:12j, -1:1:12j, -1:1:12j]
+    data = (s * np.exp(-4 * (x * x + 1.3 * y * y + 0.7 * z * z))).astype(np.float32)[..., None]
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "termination": 0.0, **integrator},
+        "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 12, "height": 12,
+                                                     "rfilter": {"type": "box"}},
+                   "to_world": T().look_at(origin=[1, 2, 4], target=[0, 0, 0], up=[0, 1, 0]).scale(1.2)},
+        "sun": {"type": "directional", "direction": [-1, -1, -0.5], "irradiance": {"type": "rgb", "value": 1.0}},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.0, "sigma_t": {
+                     "type": "gridvolume", "to_world": T().translate(-1).scale(2), "data": mi.TensorXf(data)}}}})
+
+
+def test_phong_and_levoy_see_the_same_gradients_in_any_units():
+    """The user shaded a simulation's density in SI units (values about 1e25, an electron density in
+    m^-3) with ``shading="phong"`` and a TF whose points are in those units: the image was ambient light
+    alone (the same data in units of 1: lit), because the normal g / sqrt(|g|^2) squared gradients of
+    1e25 per mm, which overflow float32 (and data of 1e-25 underflow to no normal); Levoy's TF took
+    |g| = inf and gave its opacity to every voxel. Now the gradient is scaled by its largest component
+    first: the images of the data times s (with TF values times s) are those of the data, for s = 1e-25
+    and 1e25 (to 1e-4 relative: float32 rounds the scaled values differently), Phong and Levoy alike."""
+    pts = [(0.05, 0, 0, 0, 0), (0.4, 0.9, 0.6, 0.3, 0.3), (1.0, 1, 1, 1, 0.8)]
+
+    def image(s, kind):
+        if kind == "phong":
+            opts = {"tf": "linear", "shading": "phong",
+                    "tf_points": "; ".join(" ".join(f"{v * s if i == 0 else v:.9g}" for i, v in enumerate(p))
+                                           for p in pts)}
+        else:
+            opts = {"tf": "levoy", "tf_iso": 0.5 * s, "tf_radius": 1.5, "tf_alpha": 0.6}
+        return np.array(mi.render(_blob_scene(s, opts), spp=1, seed=0), dtype=np.float64)
+
+    for kind in ("phong", "levoy"):
+        ref = image(1.0, kind)
+        assert ref.max() > 0.2, kind
+        for s in (1e-25, 1e25):
+            got = image(s, kind)
+            assert np.abs(got - ref).max() < 1e-4 * ref.max(), (kind, s, np.abs(got - ref).max())

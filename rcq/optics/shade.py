@@ -83,13 +83,27 @@ def blinn_phong(c, g, V, x, lights, phong: Phong):
     return out
 
 
+def _scaled(g):
+    """``(g / k, k)`` with k = max|g_i| (0 where g = 0): |g|^2 of data in units of 1e20 overflows float32
+    (and of 1e-20 underflows); the scaled g has components in [-1, 1], one of them +-1."""
+    k = dr.maximum(dr.maximum(dr.abs(g[0]), dr.abs(g[1])), dr.abs(g[2]))
+    return g * dr.select(k > 0.0, dr.rcp(dr.select(k > 0.0, k, 1.0)), 0.0), k
+
+
+def gradient_norm(g):
+    """|g| without overflow or underflow of its square (Levoy's TF: a gradient magnitude of 1e20 or 1e-20)."""
+    gs, k = _scaled(g)
+    return k * dr.sqrt(dr.squared_norm(gs))
+
+
 def blinn_phong_factors(g, V, x, lights, phong: Phong):
     r"""``(m, s)``: :func:`blinn_phong` is ``c * m + s`` (``s`` None without a specular term), the same
     operations in the same order; the TF's explicit adjoint (:mod:`rcq.march.adjoint_tf`) reads
     :math:`\partial(c\,m + s)/\partial c = m`."""
-    g2 = dr.squared_norm(g)
-    has_n = g2 > 0.0
-    n = g * dr.select(has_n, dr.rsqrt(dr.select(has_n, g2, 1.0)), 0.0)
+    gs, k = _scaled(g)  # g / |g| through g / max|g_i|: data in units of 1e20 (or 1e-20) keep their normals
+    has_n = k > 0.0
+    g2 = dr.squared_norm(gs)
+    n = gs * dr.rsqrt(dr.select(has_n, g2, 1.0))
     n = dr.select(dr.dot(n, V) < 0.0, -n, n)
     diffuse = dr.zeros(mi.Color3f, dr.width(g2))
     spec = dr.zeros(mi.Color3f, dr.width(g2))

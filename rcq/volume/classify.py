@@ -21,7 +21,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.optics.shade import blinn_phong, blinn_phong_ref
+from rcq.optics.shade import blinn_phong, blinn_phong_ref, gradient_norm
 from rcq.options import RaycastOptions
 from rcq.volume.gradient import gradient, gradient_ref
 from rcq.volume.grid import Grid
@@ -35,7 +35,7 @@ def _matrix3(grid: Grid):
 def _classify_value(tf, v, g, h):
     """(colour, alpha) of values v with world gradients g (or None)."""
     if getattr(tf, "needs_gradient", False):
-        return tf.eval(v, dr.norm(g) * h)
+        return tf.eval(v, gradient_norm(g) * h)
     return tf.eval(v)
 
 
