@@ -140,3 +140,30 @@ def test_phong_and_levoy_see_the_same_gradients_in_any_units():
         for s in (1e-25, 1e25):
             got = image(s, kind)
             assert np.abs(got - ref).max() < 1e-4 * ref.max(), (kind, s, np.abs(got - ref).max())
+
+
+def test_a_sweep_into_a_folder_holding_the_users_results_csv_is_refused(tmp_path, capsys):
+    """The user ran ``rcq sweep`` into a folder of their own that held a ``results.csv`` (their own
+    table) and notes: the sweep claimed the folder and wrote its own ``results.csv`` over the user's
+    (only a folder with ``.exr`` or ``.json`` files counted as someone's). Now a folder without a sweep's
+    manifest that holds a file the sweep would write whatever its parameters (``results.csv``,
+    ``contact_sheet.png``, ``reference.png``) is refused before anything is written; the user's files
+    stay, and ``--fresh`` is what replaces it. A folder with other files (notes) is still used."""
+    import rcq.scenes
+    from rcq.cli import main
+
+    scene = rcq.scenes.path("iso.xml")
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "results.csv").write_text("my,own\n1,2\n", encoding="utf-8")
+    (mine / "notes.txt").write_text("keep", encoding="utf-8")
+    args = ["sweep", scene, "--param", "samples_per_voxel=1,2", "-D", "res=8", "-q", "-o", str(mine)]
+    assert main(args) == 2
+    assert "sweep: " in capsys.readouterr().err
+    assert (mine / "results.csv").read_text(encoding="utf-8") == "my,own\n1,2\n"
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt", "results.csv"]
+    notes = tmp_path / "notes"
+    notes.mkdir()
+    (notes / "notes.txt").write_text("keep", encoding="utf-8")
+    assert main(args[:-1] + [str(notes)]) == 0
+    assert (notes / "notes.txt").read_text(encoding="utf-8") == "keep" and (notes / "results.csv").is_file()

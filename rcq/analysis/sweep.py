@@ -214,6 +214,10 @@ def _sweep_outputs(out_dir: str) -> list[str]:
     return sorted(m for m in out if os.path.isfile(os.path.join(out_dir, m)))
 
 
+#: what a sweep writes whatever its parameters: without a manifest, a folder holding one is not rcq's to fill
+_TABLES = ("results.csv", "contact_sheet.png", "reference.png")
+
+
 def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
     """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it."""
     here = os.path.realpath(scene_path)
@@ -226,7 +230,7 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
                     held = json.load(fh).get("scene")
             except (OSError, ValueError, AttributeError):
                 held = "(unreadable sweep.json)"
-        elif any(n.endswith((".exr", ".json")) for n in os.listdir(out_dir)):
+        elif any(n.endswith((".exr", ".json")) or n in _TABLES for n in os.listdir(out_dir)):
             held = "(an unrecorded scene)"
         if held is not None and held != here:
             if not fresh:
