@@ -7,6 +7,8 @@ the CLI on them; its docstring says what the user did and what went wrong before
 
 from __future__ import annotations
 
+import os
+
 import mitsuba as mi
 import numpy as np
 from mitsuba import ScalarTransform4f as T
@@ -167,3 +169,33 @@ def test_a_sweep_into_a_folder_holding_the_users_results_csv_is_refused(tmp_path
     (notes / "notes.txt").write_text("keep", encoding="utf-8")
     assert main(args[:-1] + [str(notes)]) == 0
     assert (notes / "notes.txt").read_text(encoding="utf-8") == "keep" and (notes / "results.csv").is_file()
+
+
+def test_render_with_one_thread_loads_a_scene_with_an_envmap(tmp_path):
+    """The user rendered their scene lit by an ``envmap`` (an EXR sky) with ``rcq render scene.xml -t 1``
+    (one render thread, as Mitsuba's ``-t 1``): rcq hung for ever at 0 % CPU while Mitsuba loaded the
+    EXR (its OpenEXR thread pool with one thread waits on itself; a Dask worker given cores/N = 1
+    threads did the same). Now scenes load with at least 2 threads and render with the count given.
+    Run in a subprocess with a timeout (before the fix: TimeoutExpired)."""
+    import subprocess
+    import sys
+
+    import rcq.scenes
+    from rcq.io.images import write_exr
+
+    write_exr(str(tmp_path / "sky.exr"), np.random.default_rng(3).uniform(0.2, 2, (8, 16, 3)).astype(np.float32))
+    with open(rcq.scenes.path("absorb.xml"), encoding="utf-8") as fh:
+        text = fh.read()
+    sky = '<emitter type="envmap"><string name="filename" value="sky.exr"/></emitter>'
+    start = text.index('<emitter type="constant">')
+    text = text[:start] + sky + text[text.index("</emitter>", start) + len("</emitter>"):]
+    data = os.path.join(os.path.dirname(rcq.scenes.path("absorb.xml")), "data", "absorb.vol")
+    (tmp_path / "scene.xml").write_text(text.replace("data/absorb.vol", data), encoding="utf-8")
+    code = ("import sys, drjit as dr; from rcq.cli import main; rc = main(sys.argv[1:]); "
+            "print('threads', dr.thread_count()); sys.exit(rc)")
+    proc = subprocess.run([sys.executable, "-c", code, "render", str(tmp_path / "scene.xml"), "-t", "1",
+                           "-D", "res=8", "-o", str(tmp_path / "out.exr")],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "threads 1" in proc.stdout  # the render kept the one thread asked for
+    assert (tmp_path / "out.exr").is_file()

@@ -7,6 +7,7 @@ errors (:class:`~rcq.errors.SceneError`, :class:`~rcq.errors.OptionError`).
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import mitsuba as mi
@@ -132,24 +133,49 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
         else:
             text = _resized(path, int(size))
     try:
-        if text is None:
-            scene = mi.load_file(path, **defines)
-        else:
-            resolver = mi.file_resolver()
-            saved = [str(p) for p in resolver]
-            resolver.prepend(os.path.dirname(os.path.abspath(path)))  # relative file names, as load_file does
-            try:
-                scene = mi.load_string(text, **defines)
-            finally:
-                resolver.clear()
-                for p in saved:
-                    resolver.append(p)
+        with _loading_threads():
+            scene = _load(path, text, defines)
     except RuntimeError as exc:
         ours = _unwrap(exc)
         if ours is exc:
             raise
         raise ours from exc
     return scene  # its film and sample count are checked by render (a --spp may replace a sample count of 0)
+
+
+@contextlib.contextmanager
+def _loading_threads():
+    """At least 2 Dr.Jit threads while Mitsuba loads a scene. With one (``-t 1``, or a Dask worker given
+    cores/N = 1 threads) Mitsuba 3.9.1's OpenEXR reader waits for ever: its ``EXRThreadPool``
+    (``src/core/bitmap.cpp``) tells OpenEXR there is ``max(1, pool_size())`` = 1 worker and releases each
+    task to nanothread's pool, whose one thread is the caller itself, blocked in OpenEXR's wait, so an
+    ``envmap`` (or any EXR a scene loads) never finishes loading. The renders keep the thread count given."""
+    import drjit as dr
+
+    n = dr.thread_count()
+    if n >= 2:
+        yield
+        return
+    dr.set_thread_count(2)
+    try:
+        yield
+    finally:
+        dr.set_thread_count(n)
+
+
+def _load(path: str, text: str | None, defines: dict):
+    """``mi.load_file``, or ``mi.load_string`` of the resized ``text`` with the file's folder resolved."""
+    if text is None:
+        return mi.load_file(path, **defines)
+    resolver = mi.file_resolver()
+    saved = [str(p) for p in resolver]
+    resolver.prepend(os.path.dirname(os.path.abspath(path)))  # relative file names, as load_file does
+    try:
+        return mi.load_string(text, **defines)
+    finally:
+        resolver.clear()
+        for p in saved:
+            resolver.append(p)
 
 
 def _resized(path: str, size: int) -> str:
