@@ -300,7 +300,8 @@ class VolumeRenderer:
         constants = tuple((float(p["scale"]) if "scale" in p else 1.0,
                            tuple(np.array(p["albedo.value.value"], dtype=np.float64).ravel().tolist())
                            if physical and "albedo.value.value" in p else None) for p in media)
-        key = (id(scene), tuple(float(t[0]) if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
+        key = (id(scene), tuple(tuple(np.array(t, dtype=np.float64).ravel().tolist())  # a Float or an rgb
+                                if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
                                 else t.array.index for t in tensors), constants)
         if self._grid is None or key != self._grid_key:
             # the same scene with new data: its gridvolumes' placements are kept (rcq.volume.grid._rebound)

@@ -199,3 +199,38 @@ def test_render_with_one_thread_loads_a_scene_with_an_envmap(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "threads 1" in proc.stdout  # the render kept the one thread asked for
     assert (tmp_path / "out.exr").is_file()
+
+
+def _homogeneous_ball(sigma_t):
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast"},
+        "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 6, "height": 6},
+                   "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])},
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+        "ball": {"type": "sphere", "radius": RADIUS, "bsdf": {"type": "null"},
+                 "interior": {"type": "homogeneous", "albedo": 0.0, "scale": SCALE, "sigma_t": sigma_t}}})
+
+
+def test_a_homogeneous_medium_with_an_rgb_sigma_t_renders_or_is_refused_by_name(tmp_path, capsys):
+    """The user wrote the homogeneous medium as Mitsuba's examples often do, ``<rgb name="sigma_t"
+    value="0.8"/>`` (and a ``scale``): ``rcq render`` said ``rcq: error: float() argument must be a string
+    or a real number, not 'Float'`` (the renderer keyed a one-value sigma_t by ``float(t[0])``, which an
+    rgb's first channel is not). Now a grey rgb is its one value (the image of ``sigma_t=0.8``, bit for
+    bit), and one whose channels differ is refused naming 'sigma_t' and why, as a spectral extinction."""
+    from rcq.cli import main
+
+    grey = np.array(mi.render(_homogeneous_ball({"type": "rgb", "value": [0.8, 0.8, 0.8]}), spp=4, seed=1))
+    plain = np.array(mi.render(_homogeneous_ball(0.8), spp=4, seed=1))
+    assert np.array_equal(grey, plain) and plain.min() < 0.9
+    scene = tmp_path / "ball.xml"
+    scene.write_text(
+        '<scene version="3.0.0"><integrator type="raycast"/>'
+        '<sensor type="perspective"><transform name="to_world"><lookat origin="0,0,4" target="0,0,0" up="0,1,0"/>'
+        '</transform><film type="hdrfilm"><integer name="width" value="4"/><integer name="height" value="4"/>'
+        '</film></sensor><emitter type="constant"/><shape type="sphere"><bsdf type="null"/>'
+        '<medium type="homogeneous" name="interior"><float name="albedo" value="0"/>'
+        '<rgb name="sigma_t" value="0.8, 0.5, 0.2"/></medium></shape></scene>', encoding="utf-8")
+    assert main(["render", str(scene), "-o", str(tmp_path / "x.exr"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rcq: error: a homogeneous medium needs one finite 'sigma_t' value"), err
+    assert not (tmp_path / "x.exr").exists()

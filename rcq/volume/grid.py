@@ -168,6 +168,8 @@ def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
     give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`)."""
     sigma = np.array(params["sigma_t.value.value"], dtype=np.float64).ravel()
+    if sigma.size > 1 and np.all(sigma == sigma[0]):  # a grey <rgb name="sigma_t" value="0.8"/>: one value
+        sigma = sigma[:1]
     if sigma.size != 1 or not np.isfinite(sigma[0]):
         raise SceneError(f"a homogeneous medium needs one finite 'sigma_t' value (got {sigma.tolist()}); "
                          "the ray caster needs a scalar extinction")
