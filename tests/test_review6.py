@@ -234,3 +234,37 @@ def test_a_homogeneous_medium_with_an_rgb_sigma_t_renders_or_is_refused_by_name(
     err = capsys.readouterr().err
     assert err.startswith("rcq: error: a homogeneous medium needs one finite 'sigma_t' value"), err
     assert not (tmp_path / "x.exr").exists()
+
+
+def test_a_scan_that_is_not_one_real_channel_is_refused_by_name(tmp_path, capsys):
+    """The user rendered their own arrays with ``rcq render``: a complex MR image saved with NumPy
+    (``.npy``, or raw with ``--dtype complex64``) rendered without a word (its imaginary part dropped by
+    the float32 cast); a Mitsuba ``.vol`` of 3 channels rendered its first channel silently (a scene's
+    multi-channel sigma_t is refused); an empty array said ``rcq: error: zero-size array to reduction
+    operation minimum which has no identity``, and an object array NumPy's own message, neither naming the
+    file. Now each is refused naming the scan and what rcq renders (one real channel), exit 2, nothing
+    written; a boolean mask still renders."""
+    import struct
+
+    from rcq.cli import main
+
+    ball = np.fromfunction(lambda x, y, z: (x - 3) ** 2 + (y - 3) ** 2 + (z - 3) ** 2 < 6, (7, 7, 7))
+    np.save(tmp_path / "complex.npy", ball.astype(np.complex64) * (1 + 2j))
+    np.save(tmp_path / "empty.npy", np.ones((4, 4, 0), np.float32))
+    np.save(tmp_path / "objects.npy", np.array([[[1]]], dtype=object), allow_pickle=True)
+    np.save(tmp_path / "mask.npy", ball)
+    (ball.astype(np.complex64)).tofile(tmp_path / "complex.raw")
+    with open(tmp_path / "rgb.vol", "wb") as fh:  # Mitsuba's .vol: VOL, version 3, float32, X Y Z C, bbox
+        fh.write(b"VOL" + bytes([3]) + struct.pack("<i", 1) + struct.pack("<4i", 7, 7, 7, 3)
+                 + struct.pack("<6f", 0, 0, 0, 1, 1, 1) + np.ones((7, 7, 7, 3), np.float32).tobytes())
+    cases = {"complex.npy": "holds complex values", "empty.npy": "holds no voxels",
+             "objects.npy": "could not be read as a NumPy array", "rgb.vol": "a volume file of 3 channels",
+             "complex.raw": "holds complex values"}
+    for name, says in cases.items():
+        extra = ["--shape", "7,7,7", "--dtype", "complex64"] if name.endswith(".raw") else []
+        out = tmp_path / f"{name}.png"
+        assert main(["render", str(tmp_path / name), "-o", str(out), "--res", "8", "-q", *extra]) == 2, name
+        err = capsys.readouterr().err
+        assert err.startswith(f"rcq: error: scan '{tmp_path / name}'") and says in err, err
+        assert not out.exists()
+    assert main(["render", str(tmp_path / "mask.npy"), "-o", str(tmp_path / "mask.png"), "--res", "8", "-q"]) == 0

@@ -66,6 +66,14 @@ class Scan:
         if self.data.ndim != 3:
             raise SceneError(f"scan {self.source!r}: expected a 3D scalar volume, got an array of shape "
                              f"{self.data.shape}")
+        if self.data.size == 0:
+            raise SceneError(f"scan {self.source!r} holds no voxels (shape {self.data.shape})")
+        if self.data.dtype.kind == "c":
+            raise SceneError(f"scan {self.source!r} holds complex values ({self.data.dtype}); rcq renders real "
+                             "data: save a magnitude (numpy.abs) or the real part")
+        if self.data.dtype.kind not in "biuf":
+            raise SceneError(f"scan {self.source!r}: voxels of type {self.data.dtype} are not numbers; rcq "
+                             "renders booleans, integers and floats")
         if not np.all(np.isfinite(self.spacing)) or np.any(self.spacing <= 0):
             raise SceneError(f"scan {self.source!r}: voxel spacing must be positive (got {self.spacing.tolist()})")
         if self.data.dtype.kind in "fc":
@@ -155,6 +163,9 @@ def _read_vol(path: str) -> np.ndarray:
     from rcq.io.volfile import HEADER, check_vol
 
     x, y, z, c = check_vol(path)
+    if c != 1:
+        raise SceneError(f"scan {path!r}: a volume file of {c} channels; rcq renders one scalar channel "
+                         "(write one channel, e.g. its magnitude)")
     arr = np.fromfile(path, dtype="<f4", offset=HEADER.size).reshape(z, y, x, c)
     return arr[..., 0]
 
@@ -214,7 +225,10 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             raise SceneError(f"scan {path!r} could not be read: {str(exc).strip().splitlines()[-1]}") from None
         scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS if low.endswith(e)).lstrip("."))
     elif low.endswith(".npy"):
-        arr = np.load(path, allow_pickle=False)
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except ValueError as exc:  # object arrays (pickles), a file that is not .npy
+            raise SceneError(f"scan {path!r} could not be read as a NumPy array: {exc}") from None
         if arr.ndim != 3:
             raise SceneError(f"scan {path!r}: a .npy volume must be 3D, indexed [x, y, z] (got shape {arr.shape})")
         return _plain(np.ascontiguousarray(arr.transpose(2, 1, 0)), path, "npy", spacing)
