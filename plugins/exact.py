@@ -12,7 +12,10 @@ medium's box, with the camera inside when the rendered sensor's medium is
 this one. A ``cube`` on the grid's box is the box itself; any other shape
 (a sphere, a mesh, a cube larger or rotated against the grid) takes its
 pieces from :func:`rcq.march.extent.medium_intervals` (the geometry shared
-with ``raycast``; the integral over each piece is this module's own).
+with ``raycast``; the integral over each piece is this module's own). Several
+media (or one medium in several shapes) take volpath's medium rule along the
+ray (:func:`rcq.march.extent.media_pieces`), each piece integrated on its own
+medium's grid.
 """
 
 from __future__ import annotations
@@ -23,8 +26,8 @@ import numpy as np
 
 from rcq.errors import OptionError
 from rcq.march.exact import optical_depth_exact, optical_depth_exact_between
-from rcq.march.extent import medium_intervals, shape_is_grid_box
-from rcq.volume.grid import find_grid
+from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
+from rcq.volume.grid import find_grids
 
 if mi.variant() is None:
     raise ImportError("rcq's plugins derive from the variant's classes: set a variant first, "
@@ -41,31 +44,46 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         given = list(props.keys())
         if given:
             raise OptionError(f"rcq_exact: takes no options (got {', '.join(map(repr, given))})")
-        self._grid = None
+        self._grids = None
         self._box = True
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        if self._grid is None:
-            self._grid = find_grid(scene)
-            if self._grid.wrap != "clamp" or self._grid.filter != "trilinear":
-                raise OptionError(f"rcq_exact integrates a clamped trilinear gridvolume; this one's wrap_mode "
-                                  f"is {self._grid.wrap!r}, its filter_type {self._grid.filter!r}")
-            if len(self._grid.shapes) > 1:
-                raise OptionError("rcq_exact integrates one medium in one shape; this medium is the interior "
-                                  f"of {len(self._grid.shapes)} shapes")
-            self._box = shape_is_grid_box(self._grid.shape, self._grid.to_world)
+        if self._grids is None:
+            grids = find_grids(scene)
+            for g in grids:
+                if g.wrap != "clamp" or g.filter != "trilinear":
+                    raise OptionError(f"rcq_exact integrates a clamped trilinear gridvolume; this one's wrap_mode "
+                                      f"is {g.wrap!r}, its filter_type {g.filter!r}")
+            self._box = len(grids) == 1 and len(grids[0].shapes) == 1 and shape_is_grid_box(grids[0].shape,
+                                                                                             grids[0].to_world)
+            self._grids = grids
         o = np.array(ray.o, dtype=np.float64).T
         d = np.array(ray.d, dtype=np.float64).T
+        grids = self._grids
         if self._box:
-            tau = optical_depth_exact(self._grid, o, d)
-        else:  # the shape's inside, clipped to the medium's box, as volpath has it
-            g = self._grid
+            tau = optical_depth_exact(grids[0], o, d)
+        elif len(grids) == 1 and len(grids[0].shapes) == 1:  # the shape's inside, clipped to the medium's box
+            g = grids[0]
             inside0 = medium is not None and medium.ptr == g.medium.ptr
             pieces = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
             tau = np.zeros(o.shape[0])
             for t_in, t_out in pieces:
                 tau += optical_depth_exact_between(g, o, d, np.array(dr.maximum(t_in, 0.0), dtype=np.float64),
                                                    np.array(t_out, dtype=np.float64))
+        else:  # several media (or one in several shapes): each piece in its medium by volpath's rule
+            ptrs = [g.medium.ptr for g in grids]
+            start = ptrs.index(medium.ptr) if medium is not None and medium.ptr in ptrs else -1
+            pieces = media_pieces(scene, [g.medium for g in grids], ray.o, ray.d, ray.maxt, active, start)
+            tau = np.zeros(o.shape[0])
+            for t_in, t_out, which in pieces:
+                lo = np.array(dr.maximum(t_in, 0.0), dtype=np.float64)
+                hi = np.array(t_out, dtype=np.float64)
+                which = np.array(which)
+                for v, g in enumerate(grids):
+                    here = which == v
+                    if here.any():
+                        tau += np.where(here, optical_depth_exact_between(g, o, d, np.where(here, lo, 0.0),
+                                                                          np.where(here, hi, 0.0)), 0.0)
         T = mi.Float(np.exp(-tau).astype(np.float32))
         L = dr.zeros(mi.Spectrum, dr.width(ray.d))
         env = scene.environment()

@@ -268,3 +268,62 @@ def test_a_scan_that_is_not_one_real_channel_is_refused_by_name(tmp_path, capsys
         assert err.startswith(f"rcq: error: scan '{tmp_path / name}'") and says in err, err
         assert not out.exists()
     assert main(["render", str(tmp_path / "mask.npy"), "-o", str(tmp_path / "mask.png"), "--res", "8", "-q"]) == 0
+
+
+def test_compare_on_two_volumes_gets_its_exact_reference(tmp_path):
+    """The user ran ``rcq compare`` on their scene of two absorbing volumes (two spheres, each with its
+    own medium; raycast renders several volumes): after all the agreement and speed renders it failed
+    with ``rcq: error: the scene has 2 media ('', ''); this reader takes exactly one``, writing no
+    compare.json, because ``rcq_exact`` read one medium only. Now rcq_exact walks the media by volpath's
+    rule and integrates each piece on its own grid. Analytic: two constant grids (sigma 0.8 and 2.0,
+    scale 1.5) in spheres of radius 0.9 at x = 0 and 0.3 at x = 1.5; a ray along z at height b crosses
+    the chords 2 sqrt(r^2 - (x - x_c)^2 - b^2) of each; and ``run_compare`` records the reference."""
+    from rcq.analysis.compare import run_compare
+
+    def ball(centre, radius, sigma):
+        return {"type": "sphere", "center": centre, "radius": radius, "bsdf": {"type": "null"},
+                "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": SCALE, "sigma_t": {
+                    "type": "gridvolume", "to_world": T().translate([c - radius for c in centre]).scale(2 * radius),
+                    "data": mi.TensorXf(np.full((2, 2, 2, 1), sigma, np.float32))}}}
+
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "rcq_exact"},
+        "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4},
+                   "to_world": T().look_at(origin=[0.7, 0, 5], target=[0.7, 0, 0], up=[0, 1, 0])},
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+        "big": ball([0.0, 0.0, 0.0], RADIUS, SIGMA), "small": ball([1.5, 0.0, 0.0], 0.3, 2.0)})
+    x = np.array([0.0, 0.5, 1.4, 1.5, 1.6, 1.05])
+    b = np.array([0.0, 0.2, 0.1, 0.0, 0.2, 0.0])
+    o = np.stack([x, b, np.full_like(x, 5.0)], axis=1)
+    d = np.tile([0.0, 0.0, -1.0], (len(x), 1))
+
+    def chord(xc, r):
+        return 2 * np.sqrt(np.maximum(r**2 - (x - xc) ** 2 - b**2, 0.0))
+
+    tau = SCALE * (SIGMA * chord(0.0, RADIUS) + 2.0 * chord(1.5, 0.3))
+    got = _sample(scene, o, d)[:, 0]
+    assert np.abs(-np.log(got) - tau).max() < 2e-3 * SCALE * 2.0, (got, np.exp(-tau))  # the offsets, as above
+    assert got[3] < 0.3 and got[0] < 0.2 and got[5] > 0.9  # both media seen, the gap between them clear
+    from rcq.io.volfile import write_vol
+
+    write_vol(str(tmp_path / "g.vol"), np.random.default_rng(4).uniform(0.2, 1, (5, 6, 7)).astype(np.float32))
+
+    def xml_ball(centre, radius):
+        lo = ", ".join(f"{c - radius:g}" for c in centre)
+        return (f'<shape type="sphere"><point name="center" value="{", ".join(map(str, centre))}"/>'
+                f'<float name="radius" value="{radius}"/><bsdf type="null"/><medium type="heterogeneous" '
+                'name="interior"><float name="albedo" value="0"/><float name="scale" value="3"/>'
+                '<volume type="gridvolume" name="sigma_t"><string name="filename" value="g.vol"/>'
+                f'<transform name="to_world"><scale value="{2 * radius}"/><translate value="{lo}"/></transform>'
+                '</volume></medium></shape>')
+
+    (tmp_path / "two.xml").write_text(
+        '<scene version="3.0.0"><default name="res" value="8"/><integrator type="raycast"/>'
+        '<sensor type="perspective"><transform name="to_world"><lookat origin="0.7, 0.3, 4" target="0.7, 0, 0" '
+        'up="0, 1, 0"/></transform><film type="hdrfilm"><integer name="width" value="$res"/>'
+        '<integer name="height" value="$res"/></film></sensor><emitter type="constant"/>'
+        + xml_ball([0, 0, 0], RADIUS) + xml_ball([1.5, 0, 0], 0.3) + "</scene>", encoding="utf-8")
+    result = run_compare(str(tmp_path / "two.xml"), str(tmp_path / "out"), res=8, quick=True,
+                         progress=lambda line: None)
+    assert result["reference_vs_exact"]["rmse"] < 1e-4  # raycast at f = 64 against the exact integral
+    assert (tmp_path / "out" / "compare.json").is_file()
