@@ -327,3 +327,32 @@ def test_compare_on_two_volumes_gets_its_exact_reference(tmp_path):
                          progress=lambda line: None)
     assert result["reference_vs_exact"]["rmse"] < 1e-4  # raycast at f = 64 against the exact integral
     assert (tmp_path / "out" / "compare.json").is_file()
+
+
+def test_compare_on_a_nearest_or_repeating_grid_finishes_without_the_exact_reference(tmp_path):
+    """The user ran ``rcq compare`` on their scene whose gridvolume has ``filter_type="nearest"`` (or
+    ``wrap_mode="repeat"``), both of which raycast renders as volpath does: after the agreement check
+    (PASS) and the speed sweep it failed with ``rcq: error: rcq_exact integrates a clamped trilinear
+    gridvolume ...``, leaving only t_image.png. Now compare says the exact reference is not made and why,
+    and writes its results (the agreement with volpath, the rows) as for any scene."""
+    from rcq.analysis.compare import run_compare
+    from rcq.io.volfile import write_vol
+
+    write_vol(str(tmp_path / "g.vol"), np.random.default_rng(5).uniform(0.2, 1, (4, 5, 6)).astype(np.float32))
+    for prop in ('<string name="filter_type" value="nearest"/>', '<string name="wrap_mode" value="repeat"/>'):
+        (tmp_path / "s.xml").write_text(
+            '<scene version="3.0.0"><integrator type="raycast"/><sensor type="perspective">'
+            '<transform name="to_world"><lookat origin="0.5, 1, 3.5" target="0, 0, 0" up="0, 1, 0"/></transform>'
+            '<film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>'
+            '</sensor><emitter type="constant"/><shape type="sphere"><bsdf type="null"/>'
+            '<medium type="heterogeneous" name="interior"><float name="albedo" value="0"/>'
+            '<float name="scale" value="2"/><volume type="gridvolume" name="sigma_t">'
+            f'<string name="filename" value="g.vol"/>{prop}<transform name="to_world"><scale value="1.4"/>'
+            '<translate value="-0.7, -0.7, -0.7"/></transform></volume></medium></shape></scene>',
+            encoding="utf-8")
+        lines = []
+        out = tmp_path / prop.split('"')[1]
+        result = run_compare(str(tmp_path / "s.xml"), str(out), res=8, quick=True, progress=lines.append)
+        assert result["reference_vs_exact"] is None and result["agreement"]["passed"], prop
+        assert any("exact float64: not made" in line for line in lines)
+        assert (out / "compare.json").is_file() and (out / "compare.csv").is_file()

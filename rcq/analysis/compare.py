@@ -245,7 +245,13 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp, 16.0))})
         progress(f"volpath spp={spp}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
-    if not scattering:
+    inexact = [g for g in grids if g.wrap != "clamp" or g.filter != "trilinear"]
+    if not scattering and inexact:  # rcq_exact integrates clamped trilinear grids only
+        g = inexact[0]
+        result["reference_vs_exact"] = None
+        progress(f"reference against exact float64: not made (rcq_exact integrates clamped trilinear grids; "
+                 f"this one's filter_type is {g.filter!r}, its wrap_mode {g.wrap!r})")
+    elif not scattering:
         exact = render(scene, integrator=mi.load_dict({"type": "rcq_exact"}), spp=spp_rc, seed=0)
         tick()
         result["reference_vs_exact"] = metrics(reference(spp_rc), exact)
