@@ -356,3 +356,35 @@ def test_compare_on_a_nearest_or_repeating_grid_finishes_without_the_exact_refer
         assert result["reference_vs_exact"] is None and result["agreement"]["passed"], prop
         assert any("exact float64: not made" in line for line in lines)
         assert (out / "compare.json").is_file() and (out / "compare.csv").is_file()
+
+
+def test_fit_takes_targets_of_the_films_crop_window(tmp_path, capsys):
+    """The user's scene renders a crop window of its film (``crop_width``/``crop_height``, as Mitsuba's
+    hdrfilm allows): ``rcq render`` wrote the 9x7 crop as the target, and ``rcq fit`` on the same scene
+    refused it, ``fit: target.exr is 9x7 pixels but the film is 16x16`` (the film's whole size), though
+    ``mi.render`` returns the crop and the fit compares it. Now the target must be the size of the image
+    the sensor renders (its crop window), and the refusal of a wrong size names the crop."""
+    import rcq.scenes
+    from rcq.cli import main
+
+    demo = rcq.scenes.path("demo.xml")
+    with open(demo, encoding="utf-8") as fh:
+        text = fh.read()
+    text = text.replace('<integer name="height" value="$res"/>', '<integer name="height" value="$res"/>'
+                        '<integer name="crop_offset_x" value="2"/><integer name="crop_offset_y" value="3"/>'
+                        '<integer name="crop_width" value="9"/><integer name="crop_height" value="7"/>')
+    text = text.replace("data/demo.vol", os.path.join(os.path.dirname(demo), "data", "demo.vol"))
+    assert "crop_width" in text
+    scene = tmp_path / "crop.xml"
+    scene.write_text(text, encoding="utf-8")
+    target = tmp_path / "target.exr"
+    assert main(["render", str(scene), "-D", "res=16", "-o", str(target), "-q"]) == 0
+    assert main(["fit", str(scene), str(target), "-D", "res=16", "-o", str(tmp_path / "fit"), "--iterations", "2",
+                 "-q"]) == 0, capsys.readouterr().err
+    assert (tmp_path / "fit" / "tf.json").is_file()
+    from rcq.io.images import write_exr
+
+    write_exr(str(tmp_path / "whole.exr"), np.full((16, 16, 3), 0.5, np.float32))  # the whole film: not rendered
+    assert main(["fit", str(scene), str(tmp_path / "whole.exr"), "-D", "res=16", "-o", str(tmp_path / "fit2"),
+                 "-q"]) == 2
+    assert "is 16x16 pixels but the film (its crop window) is 9x7" in capsys.readouterr().err

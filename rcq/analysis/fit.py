@@ -68,6 +68,13 @@ def film_size(sensor) -> tuple[int, int]:
     return int(w), int(h)
 
 
+def image_size(sensor) -> tuple[int, int]:
+    """The size of the image ``mi.render`` returns for ``sensor``: its film's crop window (the whole film
+    where none is set)."""
+    w, h = sensor.film().crop_size()
+    return int(w), int(h)
+
+
 def read_targets(paths, sensors) -> list[np.ndarray]:
     """Target images (EXR, or PNG/JPEG taken as sRGB and made linear), one per sensor, checked."""
     from rcq.io import images as io
@@ -110,10 +117,11 @@ def check_target(img, sensor, name: str = "target") -> np.ndarray:
         a = np.repeat(a[..., None], 3, axis=2)
     if a.ndim != 3 or a.shape[2] < 3:
         raise OptionError(f"fit: {name}: expected an RGB image, got shape {a.shape}")
-    w, h = film_size(sensor)
+    w, h = image_size(sensor)
     if a.shape[:2] != (h, w):
-        raise OptionError(f"fit: {name} is {a.shape[1]}x{a.shape[0]} pixels but the film is {w}x{h}: render "
-                          "the targets at the film's size or set the film's width and height")
+        crop = " (its crop window)" if (w, h) != film_size(sensor) else ""
+        raise OptionError(f"fit: {name} is {a.shape[1]}x{a.shape[0]} pixels but the film{crop} is {w}x{h}: "
+                          "render the targets at the film's size or set the film's width and height")
     a = a[..., :3]
     if not np.all(np.isfinite(a)):
         raise OptionError(f"fit: {name} holds NaN or infinite pixels")
