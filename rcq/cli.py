@@ -60,6 +60,9 @@ def _friendly(exc: BaseException) -> str:
     for marker in ("OptionError: ", "SceneError: ", "BackendError: ", "RcqError: "):
         if marker in text:
             return text.rsplit(marker, 1)[1].strip().splitlines()[0]
+    if isinstance(exc, (FileExistsError, NotADirectoryError)) and exc.filename:  # making an output's folder
+        return (f"cannot make the output folder {exc.filename!r}: a file of that name (or of a folder above it) "
+                "is in the way; give -o another path")
     if isinstance(exc, OSError) and exc.filename:
         return f"{exc.strerror or exc}: {exc.filename!r}"
     return _one_line(text) or type(exc).__name__

@@ -388,3 +388,23 @@ def test_fit_takes_targets_of_the_films_crop_window(tmp_path, capsys):
     assert main(["fit", str(scene), str(tmp_path / "whole.exr"), "-D", "res=16", "-o", str(tmp_path / "fit2"),
                  "-q"]) == 2
     assert "is 16x16 pixels but the film (its crop window) is 9x7" in capsys.readouterr().err
+
+
+def test_an_output_under_a_file_is_named_as_such(tmp_path, capsys):
+    """The user gave ``-o results/x.exr`` (and ``rcq sweep -o results``) where ``results`` was a file of
+    theirs: rcq said ``rcq: error: File exists: '.../results'``, the operating system's words for making a
+    folder, which reads as if rcq refused to overwrite something. Now the line says that the output
+    folder cannot be made because a file is in the way, and to give -o another path; the file stays."""
+    import rcq.scenes
+    from rcq.cli import main
+
+    blocker = tmp_path / "results"
+    blocker.write_text("mine", encoding="utf-8")
+    iso = rcq.scenes.path("iso.xml")
+    for args in (["render", iso, "-D", "res=8", "-o", str(blocker / "x.exr")],
+                 ["render", iso, "-D", "res=8", "-o", str(blocker / "deeper" / "x.exr")],
+                 ["sweep", iso, "--param", "samples_per_voxel=1", "-D", "res=8", "-o", str(blocker)]):
+        assert main([*args, "-q"]) == 2
+        err = capsys.readouterr().err
+        assert "rcq: error: cannot make the output folder" in err and "give -o another path" in err, err
+    assert blocker.read_text(encoding="utf-8") == "mine"
