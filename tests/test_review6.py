@@ -408,3 +408,39 @@ def test_an_output_under_a_file_is_named_as_such(tmp_path, capsys):
         err = capsys.readouterr().err
         assert "rcq: error: cannot make the output folder" in err and "give -o another path" in err, err
     assert blocker.read_text(encoding="utf-8") == "mine"
+
+
+def test_a_resumed_sweep_sees_a_change_in_the_data_of_an_included_file(tmp_path):
+    """The user kept the volume's shape in ``part.xml`` (``<include filename="part.xml"/>`` in the main
+    scene, as Mitsuba scenes are often split), swept it, replaced the grid that ``part.xml`` names, and
+    ran the sweep again: it said "done before, kept" and kept the images of the old data, because the
+    record of what made a render held the included file's bytes but not the files *it* names. Now the
+    files an included XML names are followed (resolved as Mitsuba does) and the stored image is rendered
+    again, saying which file changed; unchanged, it is kept."""
+    import rcq.scenes
+    from rcq.analysis.sweep import run_sweep
+    from rcq.io.volfile import write_vol
+
+    with open(rcq.scenes.path("absorb.xml"), encoding="utf-8") as fh:
+        text = fh.read()
+    start, end = text.index("<shape"), text.index("</shape>") + len("</shape>")
+    (tmp_path / "part.xml").write_text('<scene version="3.0.0">' + text[start:end].replace("data/absorb.vol", "g.vol")
+                                       + "</scene>", encoding="utf-8")
+    (tmp_path / "main.xml").write_text(text[:start] + '<include filename="part.xml"/>' + text[end:],
+                                       encoding="utf-8")
+    rng = np.random.default_rng(6)
+    write_vol(str(tmp_path / "g.vol"), rng.uniform(0.1, 1, (4, 5, 6)).astype(np.float32))
+    lines = []
+
+    def sweep():
+        lines.clear()
+        run_sweep(str(tmp_path / "main.xml"), [("samples_per_voxel", ["1"])], str(tmp_path / "out"),
+                  defines={"res": "8"}, progress=lines.append)
+        return np.array(mi.Bitmap(str(tmp_path / "out" / "samples_per_voxel-1.exr")))
+
+    first = sweep()
+    assert np.array_equal(sweep(), first) and any("done before, kept" in line for line in lines)
+    write_vol(str(tmp_path / "g.vol"), rng.uniform(2, 3, (4, 5, 6)).astype(np.float32))  # much denser
+    again = sweep()
+    assert any("re-rendered" in line and "g.vol" in line for line in lines), lines
+    assert again[..., :3].mean() < first[..., :3].mean() - 0.02  # the new, denser data (scale 6: both dark)

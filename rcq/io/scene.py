@@ -88,14 +88,23 @@ def check_defines(path: str, defines: dict) -> None:
 
 def scene_files(path: str, defaults: dict) -> list[str]:
     """Every file the scene names (``filename`` strings, ``<include>``s, a ``.json`` TF), ``$name`` filled,
-    resolved against the scene's folder: what a render depends on besides the XML."""
-    import re
-
+    resolved against the scene's folder: what a render depends on besides the XML. An included XML's own
+    files are followed too (a shape and its grid kept in ``part.xml``): resolved against the scene's folder,
+    as Mitsuba's file resolver has it when the plugins load, and against the included file's own folder,
+    which Mitsuba's parser puts first while it reads that file (``src/core/parser.cpp``)."""
     root = _root(path)
     values = {d.get("name"): d.get("value") for d in root.iter("default")}
     values.update({k: str(v) for k, v in defaults.items()})
     folder = os.path.dirname(os.path.abspath(path))
-    out = []
+    out: list[str] = []
+    _named_files(root, values, [folder], out, {os.path.abspath(path)})
+    return out
+
+
+def _named_files(root, values: dict, folders: list[str], out: list[str], seen: set) -> None:
+    import re
+    import xml.etree.ElementTree as ET
+
     for el in root.iter():
         name = None
         if el.tag == "include":
@@ -103,12 +112,24 @@ def scene_files(path: str, defaults: dict) -> list[str]:
         elif el.tag == "string" and (el.get("name") == "filename" or
                                      (el.get("name") == "tf" and el.get("value", "").endswith(".json"))):
             name = el.get("value")
-        if name:
-            name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
-            full = name if os.path.isabs(name) else os.path.join(folder, name)
+        if not name:
+            continue
+        name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
+        candidates = [name] if os.path.isabs(name) else [os.path.join(f, name) for f in folders]
+        found = [c for c in candidates if os.path.isfile(c)] or candidates[:1]
+        for full in found:
             if full not in out:
                 out.append(full)
-    return out
+        if el.tag == "include" and found and os.path.isfile(found[0]) and os.path.abspath(found[0]) not in seen:
+            seen.add(os.path.abspath(found[0]))
+            try:
+                inner = ET.parse(found[0]).getroot()
+            except ET.ParseError:
+                continue  # Mitsuba says what is wrong with it when it loads the scene
+            inner_values = {d.get("name"): d.get("value") for d in inner.iter("default")}
+            inner_values.update(values)
+            here = os.path.dirname(os.path.abspath(found[0]))
+            _named_files(inner, inner_values, [folders[0]] + ([here] if here != folders[0] else []), out, seen)
 
 
 def load_scene(path: str, **defaults):
