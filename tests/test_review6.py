@@ -444,3 +444,27 @@ def test_a_resumed_sweep_sees_a_change_in_the_data_of_an_included_file(tmp_path)
     again = sweep()
     assert any("re-rendered" in line and "g.vol" in line for line in lines), lines
     assert again[..., :3].mean() < first[..., :3].mean() - 0.02  # the new, denser data (scale 6: both dark)
+
+
+def test_a_define_used_only_in_an_included_file_is_accepted(tmp_path, capsys):
+    """The user's ``part.xml`` (included by the main scene) writes the medium's scale as ``$density``, and
+    they rendered ``rcq render main.xml -D density=2``, which Mitsuba's ``load_file`` accepts: rcq refused
+    it, ``scene 'main.xml' has no default 'density' (Mitsuba: found unused parameters)``, having looked for
+    ``$density`` in the main file only. Now included files count; a name used nowhere is still refused."""
+    import rcq.scenes
+    from rcq.cli import main
+
+    with open(rcq.scenes.path("absorb.xml"), encoding="utf-8") as fh:
+        text = fh.read()
+    start, end = text.index("<shape"), text.index("</shape>") + len("</shape>")
+    data = os.path.join(os.path.dirname(rcq.scenes.path("absorb.xml")), "data", "absorb.vol")
+    part = text[start:end].replace("data/absorb.vol", data).replace('value="$scale"', 'value="$density"')
+    (tmp_path / "part.xml").write_text('<scene version="3.0.0">' + part + "</scene>", encoding="utf-8")
+    (tmp_path / "main.xml").write_text(text[:start] + '<include filename="part.xml"/>' + text[end:],
+                                       encoding="utf-8")
+    out = tmp_path / "x.exr"
+    assert main(["render", str(tmp_path / "main.xml"), "-D", "density=2", "-D", "res=8", "-o", str(out), "-q"]) == 0, \
+        capsys.readouterr().err
+    assert out.is_file()
+    assert main(["render", str(tmp_path / "main.xml"), "-D", "densty=2", "-o", str(out), "-q"]) == 2
+    assert "has no default 'densty'" in capsys.readouterr().err

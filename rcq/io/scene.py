@@ -77,8 +77,11 @@ def check_defines(path: str, defines: dict) -> None:
     import re
 
     declared = scene_defaults(path)
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        used = set(re.findall(r"\$(\w+)", fh.read()))
+    used = set()
+    # the scene's text and its included XML files' (a $name used only in part.xml is Mitsuba's to fill)
+    for f in [path, *(f for f in scene_files(path, defines) if f.lower().endswith(".xml") and os.path.isfile(f))]:
+        with open(f, encoding="utf-8", errors="replace") as fh:
+            used |= set(re.findall(r"\$(\w+)", fh.read()))
     unknown = [k for k in defines if k not in declared and k not in used]
     if unknown:
         have = ", ".join(f"{k}={v}" for k, v in declared.items()) or "none"
