@@ -468,3 +468,29 @@ def test_a_define_used_only_in_an_included_file_is_accepted(tmp_path, capsys):
     assert out.is_file()
     assert main(["render", str(tmp_path / "main.xml"), "-D", "densty=2", "-o", str(out), "-q"]) == 2
     assert "has no default 'densty'" in capsys.readouterr().err
+
+
+def test_the_grid_of_an_included_file_is_checked_before_loading(tmp_path, capsys):
+    """The user's included ``part.xml`` names a ``.vol`` whose copy was cut short: the main scene's own
+    grids are checked before Mitsuba reads them (header against size, memory), but an included file's
+    were not, and Mitsuba's reader said ``"part.vol": read 0 out of 4 bytes`` (a header claiming a huge
+    grid would be allocated first). Now an included file's grids are checked as the scene's are."""
+    import struct
+
+    from rcq.cli import main
+
+    with open(tmp_path / "g.vol", "wb") as fh:  # says 40^3, holds 10 values
+        fh.write(b"VOL" + bytes([3]) + struct.pack("<i", 1) + struct.pack("<4i", 40, 40, 40, 1)
+                 + struct.pack("<6f", 0, 0, 0, 1, 1, 1) + np.ones(10, np.float32).tobytes())
+    (tmp_path / "part.xml").write_text(
+        '<scene version="3.0.0"><shape type="cube"><bsdf type="null"/><medium type="heterogeneous" '
+        'name="interior"><float name="albedo" value="0"/><volume type="gridvolume" name="sigma_t">'
+        '<string name="filename" value="g.vol"/></volume></medium></shape></scene>', encoding="utf-8")
+    (tmp_path / "main.xml").write_text(
+        '<scene version="3.0.0"><integrator type="raycast"/><sensor type="perspective"><transform '
+        'name="to_world"><lookat origin="0.5, 0.5, 3" target="0.5, 0.5, 0.5" up="0, 1, 0"/></transform>'
+        '<film type="hdrfilm"><integer name="width" value="4"/><integer name="height" value="4"/></film></sensor>'
+        '<emitter type="constant"/><include filename="part.xml"/></scene>', encoding="utf-8")
+    assert main(["render", str(tmp_path / "main.xml"), "-o", str(tmp_path / "x.exr"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"rcq: error: volume file '{tmp_path / 'g.vol'}': header says 40x40x40x1"), err

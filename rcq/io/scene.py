@@ -148,7 +148,9 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
 
     defines = {k: str(v) for k, v in (defines or {}).items()}
     check_defines(path, defines)
-    for vol in volume_files(path, defines):
+    vols = volume_files(path, defines)
+    vols += [f for f in scene_files(path, defines) if f.endswith(".vol") and f not in vols and os.path.isfile(f)]
+    for vol in vols:  # the scene's grids and those of its included files
         check_vol(vol)
     text = None
     if size is not None:
