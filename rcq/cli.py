@@ -158,6 +158,10 @@ def _render_scan(args) -> int:
     from rcq.errors import OptionError
 
     _start(args)
+    if args.define:
+        raise OptionError("-D fills an XML scene's <default>s; for a scan use --res, --spp, --samples-per-voxel "
+                          "and --raycast OPTION=VALUE (or write its scene with rcq scene and edit it)")
+    raycast = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
     opts = _scan_options(args)
     if args.alpha and any(opts["background"]):
         raise OptionError("--alpha needs a black --background (the colour is un-premultiplied by the "
@@ -166,13 +170,13 @@ def _render_scan(args) -> int:
     t0 = time.perf_counter()
     if args.orbit:
         res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps, workers=args.workers,
-                              scheduler=args.scheduler)
+                              scheduler=args.scheduler, raycast=raycast)
         rest = res["seconds"][1:]
         later = f", later frames {sum(rest) / len(rest):.3f} s each (kernel reused)" if rest else ""
         print(f"rendered {args.orbit} views of {args.scene} in {time.perf_counter() - t0:.1f} s (first frame "
               f"{res['seconds'][0]:.3f} s{later}) -> {args.output}")
         return 0
-    img = rs.render_scan(prep, args.output, alpha=args.alpha)
+    img = rs.render_scan(prep, args.output, alpha=args.alpha, raycast=raycast)
     h, w = img.shape[:2]
     print(f"rendered {args.scene} ({prep.info['preset']}, azimuth {prep.settings.azimuth:g}, elevation "
           f"{prep.settings.elevation:g}) at {w}x{h} in {time.perf_counter() - t0:.3f} s -> {args.output}")

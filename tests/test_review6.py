@@ -494,3 +494,34 @@ def test_the_grid_of_an_included_file_is_checked_before_loading(tmp_path, capsys
     assert main(["render", str(tmp_path / "main.xml"), "-o", str(tmp_path / "x.exr"), "-q"]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"rcq: error: volume file '{tmp_path / 'g.vol'}': header says 40x40x40x1"), err
+
+
+def test_raycast_options_reach_a_scans_render(tmp_path, capsys):
+    """The user rendered their CT scan with ``rcq render ct.nii.gz --raycast order=pre`` (and
+    ``data_format=uint8``, ``samples_per_voxel=3``): the images were bit for bit the default ones, and even
+    ``--raycast nosuch=1`` rendered without a word; ``-D f=2`` was dropped as silently. The scan path never
+    read ``--raycast`` (nor ``-D``). Now the options reach the scan's integrator (validated as for an XML
+    scene: an unknown one is refused naming it) and ``-D`` on a scan is refused, saying what to use."""
+    import nibabel as nib
+
+    from rcq.cli import main
+
+    x, y, z = np.mgrid[-1:1:20j, -1:1:20j, -1:1:20j]
+    ct = (-1000 + 2600 * np.exp(-3 * (x * x + 1.2 * y * y + 0.8 * z * z))).astype(np.int16)
+    scan = str(tmp_path / "ct.nii.gz")
+    nib.save(nib.Nifti1Image(ct, np.diag([0.8, 0.8, 1.2, 1.0])), scan)
+
+    def image(*extra):
+        out = tmp_path / f"img{len(list(tmp_path.iterdir()))}.exr"
+        assert main(["render", scan, "-o", str(out), "--res", "16", "-q", *extra]) == 0, capsys.readouterr().err
+        return np.array(mi.Bitmap(str(out)))
+
+    base = image()
+    assert base[..., :3].max() > 0.1
+    for opt in ("order=pre", "data_format=uint8", "samples_per_voxel=3"):
+        assert not np.array_equal(image("--raycast", opt), base), opt
+    assert main(["render", scan, "-o", str(tmp_path / "n.exr"), "--res", "16", "-q", "--raycast", "nosuch=1"]) == 2
+    assert "unknown option(s) 'nosuch'" in capsys.readouterr().err
+    assert main(["render", scan, "-o", str(tmp_path / "d.exr"), "--res", "16", "-q", "-D", "f=2"]) == 2
+    assert "-D fills an XML scene's <default>s; for a scan use" in capsys.readouterr().err
+    assert not (tmp_path / "n.exr").exists() and not (tmp_path / "d.exr").exists()

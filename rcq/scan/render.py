@@ -80,19 +80,25 @@ def write(prep: Prepared, xml_path: str) -> str:
     return xml_path
 
 
-def _load(xml_path: str):
+def _load(xml_path: str, raycast: dict | None = None):
+    """The written scene, its raycast given ``raycast`` options (validated, as ``--raycast`` is for XML)."""
     from rcq.io.scene import load_scene
 
-    return load_scene(xml_path)
+    scene = load_scene(xml_path)
+    if raycast:
+        scene.integrator().renderer.set_options(**raycast)
+    return scene
 
 
-def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False) -> np.ndarray:
-    """Render the prepared scan; write the image to ``out`` by its extension when given."""
+def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
+                raycast: dict | None = None) -> np.ndarray:
+    """Render the prepared scan; write the image to ``out`` by its extension when given. ``raycast``:
+    options of the integrator beyond the preset's (``--raycast``)."""
     from rcq.io.images import write_image
     from rcq.io.scene import render
 
     with tempfile.TemporaryDirectory(prefix="rcq-scan-") as tmp:
-        scene = _load(write(prep, os.path.join(tmp, "scene.xml")))
+        scene = _load(write(prep, os.path.join(tmp, "scene.xml")), raycast)
         img = render(scene, spp=prep.settings.spp)
     if out:
         write_image(out, img, alpha=alpha)
@@ -135,15 +141,16 @@ def orbit_frame(spec: dict):
 
     def load():
         distribute.check_file(xml, spec["sha256"])
-        scene = _load(xml)
+        scene = _load(xml, spec.get("raycast"))
         return scene, mi.traverse(scene)
 
-    scene, params = distribute.cached(("orbit", distribute.stamp([xml, *scene_files(xml, {})])), load)
+    key = ("orbit", distribute.stamp([xml, *scene_files(xml, {})]), repr(sorted((spec.get("raycast") or {}).items())))
+    scene, params = distribute.cached(key, load)
     return _turn(scene, params, spec["look"], spec["spp"])
 
 
 def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=None, workers: int | None = None,
-                 scheduler: str | None = None) -> dict:
+                 scheduler: str | None = None, raycast: dict | None = None) -> dict:
     """Render ``n`` views around the volume (azimuth steps of 360/n) into ``out`` (.mp4 or .gif).
 
     Returns ``seconds`` per frame (the first includes tracing and compiling
@@ -151,6 +158,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     The camera keeps one distance for the whole turn (the largest that
     frames the box from every angle); the light stays fixed, from above and
     a little in front (``settings.light_direction`` overrides it).
+    ``raycast``: integrator options beyond the preset's (``--raycast``).
     ``workers`` / ``scheduler``: the frames as Dask tasks
     (:mod:`rcq.analysis.distribute`); the scene is then written into a
     temporary folder beside ``out`` (where a cluster's workers on a shared
@@ -180,7 +188,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     with tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
         if serial:
-            scene = _load(xml)
+            scene = _load(xml, raycast)
             params = mi.traverse(scene)
             results = ((k, _turn(scene, params, look, s.spp)) for k, look in enumerate(looks))
             ex = contextlib.nullcontext()
@@ -188,7 +196,8 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             ex = distribute.executor(workers, scheduler)
         with ex as cluster:
             if not serial:
-                specs = [{"xml": xml, "sha256": file_digest(xml), "look": look, "spp": s.spp} for look in looks]
+                specs = [{"xml": xml, "sha256": file_digest(xml), "look": look, "spp": s.spp, "raycast": raycast}
+                         for look in looks]
                 results = cluster.run(orbit_frame, specs)
             for k, (frame, took) in results:
                 frames[k], seconds[k] = frame, took
