@@ -169,7 +169,7 @@ def _render_scan(args) -> int:
     prep = rs.prepare(args.scene, **opts)
     t0 = time.perf_counter()
     if args.orbit:
-        res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps, workers=args.workers,
+        res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps or 24, workers=args.workers,
                               scheduler=args.scheduler, raycast=raycast)
         rest = res["seconds"][1:]
         later = f", later frames {sum(rest) / len(rest):.3f} s each (kernel reused)" if rest else ""
@@ -198,11 +198,16 @@ def cmd_render(args) -> int:
         return _render_scan(args)
     scan_only = [f for f, v in (("--orbit", args.orbit), ("--preset", args.preset != "auto"), ("--view", args.view),
                                 ("--azimuth", args.azimuth is not None), ("--elevation", args.elevation is not None),
-                                ("--res", args.res is not None), ("--spacing", args.spacing), ("--shape", args.shape))
+                                ("--res", args.res is not None), ("--spacing", args.spacing), ("--shape", args.shape),
+                                ("--samples-per-voxel", args.samples_per_voxel is not None),
+                                ("--background", args.background != "0"), ("--dtype", args.dtype),
+                                ("--byte-order", args.byte_order), ("--offset", args.offset),
+                                ("--fps", args.fps is not None))
                  if v]
     if scan_only:
         raise OptionError(f"{', '.join(scan_only)} apply to a scan file (e.g. scan.nii.gz); for an XML "
-                          "scene edit it or fill its <default>s with -D")
+                          "scene edit it, fill its <default>s with -D or set raycast's options with --raycast "
+                          "(e.g. --raycast samples_per_voxel=8)")
     ext = os.path.splitext(out)[1].lower()
     if ext not in (".exr", ".png", ".jpg", ".jpeg"):
         raise OptionError(f"-o must name an .exr (a .png is written beside it), .png or .jpg file (got {out!r})")
@@ -440,7 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scan_flags(r)
     r.add_argument("--orbit", type=_positive, default=0, metavar="N",
                    help="scan only: render N views around the volume into the -o movie (.mp4 or .gif)")
-    r.add_argument("--fps", type=_positive, default=24, help="frames per second of an --orbit movie (default 24)")
+    r.add_argument("--fps", type=_positive, default=None, help="frames per second of an --orbit movie (default 24)")
     _common(r)
     _cluster(r)
     r.set_defaults(func=cmd_render)

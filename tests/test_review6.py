@@ -525,3 +525,24 @@ def test_raycast_options_reach_a_scans_render(tmp_path, capsys):
     assert main(["render", scan, "-o", str(tmp_path / "d.exr"), "--res", "16", "-q", "-D", "f=2"]) == 2
     assert "-D fills an XML scene's <default>s; for a scan use" in capsys.readouterr().err
     assert not (tmp_path / "n.exr").exists() and not (tmp_path / "d.exr").exists()
+
+
+def test_scan_only_flags_on_an_xml_scene_are_refused_not_ignored(tmp_path, capsys):
+    """The user rendered their XML scene with ``rcq render scene.xml --samples-per-voxel 8`` (a flag
+    ``rcq render --help`` lists), or ``--background 1``, ``--dtype``, ``--byte-order``, ``--offset``,
+    ``--fps``: the scene rendered at its own rate and background without a word (only --preset, --view,
+    --azimuth, --elevation, --res, --spacing, --shape and --orbit were refused). Now every scan-only flag
+    is refused on an XML scene, naming it and pointing to ``--raycast`` for the rate; nothing is written."""
+    import rcq.scenes
+    from rcq.cli import main
+
+    iso = rcq.scenes.path("iso.xml")
+    for flag in (["--samples-per-voxel", "8"], ["--background", "1"], ["--dtype", "int16"],
+                 ["--byte-order", "big"], ["--offset", "16"], ["--fps", "3"]):
+        out = tmp_path / "x.exr"
+        assert main(["render", iso, "-D", "res=8", "-o", str(out), "-q", *flag]) == 2, flag
+        err = capsys.readouterr().err
+        assert f"rcq: error: {flag[0]} apply to a scan file" in err and "--raycast samples_per_voxel=8" in err, err
+        assert not out.exists()
+    assert main(["render", iso, "-D", "res=8", "-o", str(tmp_path / "ok.exr"), "-q", "--raycast",
+                 "samples_per_voxel=8"]) == 0
