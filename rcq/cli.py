@@ -161,6 +161,8 @@ def _render_scan(args) -> int:
     if args.define:
         raise OptionError("-D fills an XML scene's <default>s; for a scan use --res, --spp, --samples-per-voxel "
                           "and --raycast OPTION=VALUE (or write its scene with rcq scene and edit it)")
+    if args.fps is not None and not args.orbit:
+        raise OptionError("--fps is the frame rate of an --orbit movie; give --orbit N (or leave --fps out)")
     raycast = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
     opts = _scan_options(args)
     if args.alpha and any(opts["background"]):

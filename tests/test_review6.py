@@ -546,3 +546,25 @@ def test_scan_only_flags_on_an_xml_scene_are_refused_not_ignored(tmp_path, capsy
         assert not out.exists()
     assert main(["render", iso, "-D", "res=8", "-o", str(tmp_path / "ok.exr"), "-q", "--raycast",
                  "samples_per_voxel=8"]) == 0
+
+
+def test_raw_only_flags_on_a_scan_with_its_own_layout_are_refused(tmp_path, capsys):
+    """The user gave ``--dtype int8 --shape 3,3,3`` (or ``--offset``) with a NIfTI or ``.npy`` scan,
+    thinking they reinterpret it, and ``--fps 5`` without ``--orbit``: all were ignored and the scan
+    rendered as it is (``--spacing`` alone was refused). Now the raw-only flags are refused on formats that
+    carry their own layout, naming them, and ``--fps`` without ``--orbit`` is refused; a raw file takes them."""
+    from rcq.cli import main
+
+    ball = np.fromfunction(lambda x, y, z: 9.0 * ((x - 3) ** 2 + (y - 3) ** 2 + (z - 3) ** 2 < 6), (7, 7, 7))
+    np.save(tmp_path / "b.npy", ball.astype(np.float32))
+    ball.astype(np.float32).tofile(tmp_path / "b.raw")
+    for extra in (["--dtype", "int8"], ["--shape", "3,3,3"], ["--offset", "4"], ["--byte-order", "big"]):
+        assert main(["render", str(tmp_path / "b.npy"), "-o", str(tmp_path / "x.png"), "--res", "8", "-q",
+                     *extra]) == 2, extra
+        assert "carries its own voxel layout" in capsys.readouterr().err
+    assert main(["render", str(tmp_path / "b.npy"), "-o", str(tmp_path / "x.png"), "--res", "8", "-q",
+                 "--fps", "5"]) == 2
+    assert "--fps is the frame rate of an --orbit movie" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()
+    assert main(["render", str(tmp_path / "b.raw"), "--shape", "7,7,7", "--dtype", "float32", "-o",
+                 str(tmp_path / "r.png"), "--res", "8", "-q"]) == 0

@@ -214,6 +214,12 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
     if not os.path.exists(path):
         raise SceneError(f"scan {path!r} does not exist")
     low = path.lower()
+    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + (".npy", ".vol")):  # formats with their own layout
+        raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
+                                   ("byte_order", byte_order != "little"), ("offset", bool(offset))) if v]
+        if raw_only:
+            raise SceneError(f"scan {path!r} carries its own voxel layout; {', '.join(map(repr, raw_only))} "
+                             "describe raw files")
     if os.path.isdir(path):
         scan = _read_dicom_series(path)
     elif low.endswith(SITK_EXTENSIONS):
