@@ -83,6 +83,13 @@ def _scene_file(arg: str) -> str:
     """A scene argument as a file: an existing path as given, else a bundled scene's name
     (``demo`` or ``demo.xml``, see :mod:`rcq.scenes`), its data generated on first use."""
     if os.path.exists(arg) or os.sep in arg or "/" in arg:
+        from rcq.io.readers import is_scan
+
+        if is_scan(arg):  # render takes scans itself (before this); the others need the scene around it
+            from rcq.errors import OptionError
+
+            raise OptionError(f"{arg!r} is a scan, not an XML scene: write its scene first (rcq scene {arg} -o "
+                              "DIR/scan.xml) and give that")
         return arg
     import rcq.scenes
 

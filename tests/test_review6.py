@@ -568,3 +568,21 @@ def test_raw_only_flags_on_a_scan_with_its_own_layout_are_refused(tmp_path, caps
     assert not (tmp_path / "x.png").exists()
     assert main(["render", str(tmp_path / "b.raw"), "--shape", "7,7,7", "--dtype", "float32", "-o",
                  str(tmp_path / "r.png"), "--res", "8", "-q"]) == 0
+
+
+def test_a_scan_given_to_sweep_or_compare_says_to_write_its_scene(tmp_path, capsys):
+    """The user ran ``rcq sweep ct.nii.gz --param samples_per_voxel=1,2`` (``rcq render`` takes the scan
+    directly, so why not the others): rcq said ``scene file 'ct.nii.gz' is not valid XML: not well-formed
+    (invalid token)``. Now sweep, compare, precision and fit say that it is a scan and how to get its
+    scene (``rcq scene``), exit 2."""
+    from rcq.cli import main
+
+    scan = tmp_path / "b.npy"
+    np.save(scan, np.ones((4, 4, 4), np.float32))
+    for cmd in (["sweep", str(scan), "--param", "samples_per_voxel=1,2", "-o", str(tmp_path / "s")],
+                ["compare", str(scan), "-o", str(tmp_path / "c"), "--quick"],
+                ["precision", str(scan), "-o", str(tmp_path / "p"), "--quick"],
+                ["fit", str(scan), str(tmp_path / "t.exr"), "-o", str(tmp_path / "f")]):
+        assert main([*cmd, "-q"]) == 2, cmd
+        err = capsys.readouterr().err
+        assert f"is a scan, not an XML scene: write its scene first (rcq scene {scan}" in err, err
