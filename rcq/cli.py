@@ -168,6 +168,9 @@ def _render_scan(args) -> int:
     if args.define:
         raise OptionError("-D fills an XML scene's <default>s; for a scan use --res, --spp, --samples-per-voxel "
                           "and --raycast OPTION=VALUE (or write its scene with rcq scene and edit it)")
+    if args.alpha and args.orbit:
+        raise OptionError("--alpha writes one PNG with the volume's opacity as its alpha; a turntable's frames "
+                          "(.mp4, .gif) have no alpha channel: leave --alpha out")
     if args.fps is not None and not args.orbit:
         raise OptionError("--fps is the frame rate of an --orbit movie; give --orbit N (or leave --fps out)")
     raycast = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}

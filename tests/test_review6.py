@@ -586,3 +586,16 @@ def test_a_scan_given_to_sweep_or_compare_says_to_write_its_scene(tmp_path, caps
         assert main([*cmd, "-q"]) == 2, cmd
         err = capsys.readouterr().err
         assert f"is a scan, not an XML scene: write its scene first (rcq scene {scan}" in err, err
+
+
+def test_alpha_with_a_turntable_is_refused_not_ignored(tmp_path, capsys):
+    """The user asked for ``rcq render ct.nii.gz -o turn.gif --orbit 2 --alpha``, hoping for frames with
+    the volume's opacity as transparency: the movie was written opaque, the flag ignored. Now the
+    combination is refused (MP4 and GIF frames carry no alpha here), nothing written."""
+    from rcq.cli import main
+
+    np.save(tmp_path / "b.npy", np.ones((4, 4, 4), np.float32))
+    out = tmp_path / "turn.gif"
+    assert main(["render", str(tmp_path / "b.npy"), "-o", str(out), "--orbit", "2", "--alpha", "--res", "8",
+                 "-q"]) == 2
+    assert "--alpha writes one PNG" in capsys.readouterr().err and not out.exists()
