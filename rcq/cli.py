@@ -60,6 +60,9 @@ def _friendly(exc: BaseException) -> str:
     for marker in ("OptionError: ", "SceneError: ", "BackendError: ", "RcqError: "):
         if marker in text:
             return text.rsplit(marker, 1)[1].strip().splitlines()[0]
+    if isinstance(exc, (FileExistsError, NotADirectoryError)) and exc.filename:  # making an output's folder
+        return (f"cannot make the output folder {exc.filename!r}: a file of that name (or of a folder above it) "
+                "is in the way; give -o another path")
     if isinstance(exc, OSError) and exc.filename:
         return f"{exc.strerror or exc}: {exc.filename!r}"
     return _one_line(text) or type(exc).__name__
@@ -80,6 +83,13 @@ def _scene_file(arg: str) -> str:
     """A scene argument as a file: an existing path as given, else a bundled scene's name
     (``demo`` or ``demo.xml``, see :mod:`rcq.scenes`), its data generated on first use."""
     if os.path.exists(arg) or os.sep in arg or "/" in arg:
+        from rcq.io.readers import is_scan
+
+        if is_scan(arg):  # render takes scans itself (before this); the others need the scene around it
+            from rcq.errors import OptionError
+
+            raise OptionError(f"{arg!r} is a scan, not an XML scene: write its scene first (rcq scene {arg} -o "
+                              "DIR/scan.xml) and give that")
         return arg
     import rcq.scenes
 
@@ -155,6 +165,15 @@ def _render_scan(args) -> int:
     from rcq.errors import OptionError
 
     _start(args)
+    if args.define:
+        raise OptionError("-D fills an XML scene's <default>s; for a scan use --res, --spp, --samples-per-voxel "
+                          "and --raycast OPTION=VALUE (or write its scene with rcq scene and edit it)")
+    if args.alpha and args.orbit:
+        raise OptionError("--alpha writes one PNG with the volume's opacity as its alpha; a turntable's frames "
+                          "(.mp4, .gif) have no alpha channel: leave --alpha out")
+    if args.fps is not None and not args.orbit:
+        raise OptionError("--fps is the frame rate of an --orbit movie; give --orbit N (or leave --fps out)")
+    raycast = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
     opts = _scan_options(args)
     if args.alpha and any(opts["background"]):
         raise OptionError("--alpha needs a black --background (the colour is un-premultiplied by the "
@@ -162,14 +181,14 @@ def _render_scan(args) -> int:
     prep = rs.prepare(args.scene, **opts)
     t0 = time.perf_counter()
     if args.orbit:
-        res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps, workers=args.workers,
-                              scheduler=args.scheduler)
+        res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps or 24, workers=args.workers,
+                              scheduler=args.scheduler, raycast=raycast)
         rest = res["seconds"][1:]
         later = f", later frames {sum(rest) / len(rest):.3f} s each (kernel reused)" if rest else ""
         print(f"rendered {args.orbit} views of {args.scene} in {time.perf_counter() - t0:.1f} s (first frame "
               f"{res['seconds'][0]:.3f} s{later}) -> {args.output}")
         return 0
-    img = rs.render_scan(prep, args.output, alpha=args.alpha)
+    img = rs.render_scan(prep, args.output, alpha=args.alpha, raycast=raycast)
     h, w = img.shape[:2]
     print(f"rendered {args.scene} ({prep.info['preset']}, azimuth {prep.settings.azimuth:g}, elevation "
           f"{prep.settings.elevation:g}) at {w}x{h} in {time.perf_counter() - t0:.3f} s -> {args.output}")
@@ -191,11 +210,16 @@ def cmd_render(args) -> int:
         return _render_scan(args)
     scan_only = [f for f, v in (("--orbit", args.orbit), ("--preset", args.preset != "auto"), ("--view", args.view),
                                 ("--azimuth", args.azimuth is not None), ("--elevation", args.elevation is not None),
-                                ("--res", args.res is not None), ("--spacing", args.spacing), ("--shape", args.shape))
+                                ("--res", args.res is not None), ("--spacing", args.spacing), ("--shape", args.shape),
+                                ("--samples-per-voxel", args.samples_per_voxel is not None),
+                                ("--background", args.background != "0"), ("--dtype", args.dtype),
+                                ("--byte-order", args.byte_order), ("--offset", args.offset),
+                                ("--fps", args.fps is not None))
                  if v]
     if scan_only:
         raise OptionError(f"{', '.join(scan_only)} apply to a scan file (e.g. scan.nii.gz); for an XML "
-                          "scene edit it or fill its <default>s with -D")
+                          "scene edit it, fill its <default>s with -D or set raycast's options with --raycast "
+                          "(e.g. --raycast samples_per_voxel=8)")
     ext = os.path.splitext(out)[1].lower()
     if ext not in (".exr", ".png", ".jpg", ".jpeg"):
         raise OptionError(f"-o must name an .exr (a .png is written beside it), .png or .jpg file (got {out!r})")
@@ -433,7 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scan_flags(r)
     r.add_argument("--orbit", type=_positive, default=0, metavar="N",
                    help="scan only: render N views around the volume into the -o movie (.mp4 or .gif)")
-    r.add_argument("--fps", type=_positive, default=24, help="frames per second of an --orbit movie (default 24)")
+    r.add_argument("--fps", type=_positive, default=None, help="frames per second of an --orbit movie (default 24)")
     _common(r)
     _cluster(r)
     r.set_defaults(func=cmd_render)

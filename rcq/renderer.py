@@ -348,7 +348,8 @@ class VolumeRenderer:
         # the shapes' boxes: a shape moved or resized by params.update() (its vertex_positions) changes the
         # medium's extent and whether the box test suffices (_box_path)
         boxes = tuple(tuple(float(c) for c in (*sh.bbox().min, *sh.bbox().max)) for sh in shapes)
-        key = (id(scene), tuple(float(t[0]) if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
+        key = (id(scene), tuple(tuple(np.array(t, dtype=np.float64).ravel().tolist())  # a Float or an rgb
+                                if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
                                 else t.array.index for t in tensors), constants, boxes)
         if self._grid is None or key != self._grid_key:
             # the same scene with new data: its gridvolumes' placements are kept (rcq.volume.grid._rebound)

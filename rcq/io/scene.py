@@ -7,6 +7,7 @@ errors (:class:`~rcq.errors.SceneError`, :class:`~rcq.errors.OptionError`).
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import mitsuba as mi
@@ -76,8 +77,11 @@ def check_defines(path: str, defines: dict) -> None:
     import re
 
     declared = scene_defaults(path)
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        used = set(re.findall(r"\$(\w+)", fh.read()))
+    used = set()
+    # the scene's text and its included XML files' (a $name used only in part.xml is Mitsuba's to fill)
+    for f in [path, *(f for f in scene_files(path, defines) if f.lower().endswith(".xml") and os.path.isfile(f))]:
+        with open(f, encoding="utf-8", errors="replace") as fh:
+            used |= set(re.findall(r"\$(\w+)", fh.read()))
     unknown = [k for k in defines if k not in declared and k not in used]
     if unknown:
         have = ", ".join(f"{k}={v}" for k, v in declared.items()) or "none"
@@ -87,14 +91,23 @@ def check_defines(path: str, defines: dict) -> None:
 
 def scene_files(path: str, defaults: dict) -> list[str]:
     """Every file the scene names (``filename`` strings, ``<include>``s, a ``.json`` TF), ``$name`` filled,
-    resolved against the scene's folder: what a render depends on besides the XML."""
-    import re
-
+    resolved against the scene's folder: what a render depends on besides the XML. An included XML's own
+    files are followed too (a shape and its grid kept in ``part.xml``): resolved against the scene's folder,
+    as Mitsuba's file resolver has it when the plugins load, and against the included file's own folder,
+    which Mitsuba's parser puts first while it reads that file (``src/core/parser.cpp``)."""
     root = _root(path)
     values = {d.get("name"): d.get("value") for d in root.iter("default")}
     values.update({k: str(v) for k, v in defaults.items()})
     folder = os.path.dirname(os.path.abspath(path))
-    out = []
+    out: list[str] = []
+    _named_files(root, values, [folder], out, {os.path.abspath(path)})
+    return out
+
+
+def _named_files(root, values: dict, folders: list[str], out: list[str], seen: set) -> None:
+    import re
+    import xml.etree.ElementTree as ET
+
     for el in root.iter():
         name = None
         if el.tag == "include":
@@ -102,12 +115,24 @@ def scene_files(path: str, defaults: dict) -> list[str]:
         elif el.tag == "string" and (el.get("name") == "filename" or
                                      (el.get("name") == "tf" and el.get("value", "").endswith(".json"))):
             name = el.get("value")
-        if name:
-            name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
-            full = name if os.path.isabs(name) else os.path.join(folder, name)
+        if not name:
+            continue
+        name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
+        candidates = [name] if os.path.isabs(name) else [os.path.join(f, name) for f in folders]
+        found = [c for c in candidates if os.path.isfile(c)] or candidates[:1]
+        for full in found:
             if full not in out:
                 out.append(full)
-    return out
+        if el.tag == "include" and found and os.path.isfile(found[0]) and os.path.abspath(found[0]) not in seen:
+            seen.add(os.path.abspath(found[0]))
+            try:
+                inner = ET.parse(found[0]).getroot()
+            except ET.ParseError:
+                continue  # Mitsuba says what is wrong with it when it loads the scene
+            inner_values = {d.get("name"): d.get("value") for d in inner.iter("default")}
+            inner_values.update(values)
+            here = os.path.dirname(os.path.abspath(found[0]))
+            _named_files(inner, inner_values, [folders[0]] + ([here] if here != folders[0] else []), out, seen)
 
 
 def load_scene(path: str, **defaults):
@@ -123,7 +148,9 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
 
     defines = {k: str(v) for k, v in (defines or {}).items()}
     check_defines(path, defines)
-    for vol in volume_files(path, defines):
+    vols = volume_files(path, defines)
+    vols += [f for f in scene_files(path, defines) if f.endswith(".vol") and f not in vols and os.path.isfile(f)]
+    for vol in vols:  # the scene's grids and those of its included files
         check_vol(vol)
     text = None
     if size is not None:
@@ -132,24 +159,49 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
         else:
             text = _resized(path, int(size))
     try:
-        if text is None:
-            scene = mi.load_file(path, **defines)
-        else:
-            resolver = mi.file_resolver()
-            saved = [str(p) for p in resolver]
-            resolver.prepend(os.path.dirname(os.path.abspath(path)))  # relative file names, as load_file does
-            try:
-                scene = mi.load_string(text, **defines)
-            finally:
-                resolver.clear()
-                for p in saved:
-                    resolver.append(p)
+        with _loading_threads():
+            scene = _load(path, text, defines)
     except RuntimeError as exc:
         ours = _unwrap(exc)
         if ours is exc:
             raise
         raise ours from exc
     return scene  # its film and sample count are checked by render (a --spp may replace a sample count of 0)
+
+
+@contextlib.contextmanager
+def _loading_threads():
+    """At least 2 Dr.Jit threads while Mitsuba loads a scene. With one (``-t 1``, or a Dask worker given
+    cores/N = 1 threads) Mitsuba 3.9.1's OpenEXR reader waits for ever: its ``EXRThreadPool``
+    (``src/core/bitmap.cpp``) tells OpenEXR there is ``max(1, pool_size())`` = 1 worker and releases each
+    task to nanothread's pool, whose one thread is the caller itself, blocked in OpenEXR's wait, so an
+    ``envmap`` (or any EXR a scene loads) never finishes loading. The renders keep the thread count given."""
+    import drjit as dr
+
+    n = dr.thread_count()
+    if n >= 2:
+        yield
+        return
+    dr.set_thread_count(2)
+    try:
+        yield
+    finally:
+        dr.set_thread_count(n)
+
+
+def _load(path: str, text: str | None, defines: dict):
+    """``mi.load_file``, or ``mi.load_string`` of the resized ``text`` with the file's folder resolved."""
+    if text is None:
+        return mi.load_file(path, **defines)
+    resolver = mi.file_resolver()
+    saved = [str(p) for p in resolver]
+    resolver.prepend(os.path.dirname(os.path.abspath(path)))  # relative file names, as load_file does
+    try:
+        return mi.load_string(text, **defines)
+    finally:
+        resolver.clear()
+        for p in saved:
+            resolver.append(p)
 
 
 def _resized(path: str, size: int) -> str:
