@@ -27,13 +27,26 @@ import numpy as np
 from rcq.errors import OptionError
 from rcq.march.exact import optical_depth_exact, optical_depth_exact_between
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
-from rcq.volume.grid import find_grids
+from rcq.volume.grid import find_grids, volume_shapes
 
 if mi.variant() is None:
     raise ImportError("rcq's plugins derive from the variant's classes: set a variant first, "
                       "e.g. rcq.set_variant('llvm_ad_rgb')")
 #: The variant whose base classes this module's classes derive from.
 VARIANT = mi.variant()
+
+
+def _scene_key(scene) -> tuple:
+    """What the integrator's grids are read from: each medium shape's box, its medium's data array (by its
+    JIT index) or homogeneous value, and its scale."""
+    key = []
+    for sh in volume_shapes(scene):
+        p = mi.traverse(sh.interior_medium())
+        data = [p[k].array.index if isinstance(p[k], mi.TensorXf) else tuple(np.array(p[k]).ravel().tolist())
+                for k in ("sigma_t.data", "sigma_t.value.value") if k in p]
+        key.append((tuple(sh.bbox().min), tuple(sh.bbox().max), tuple(data),
+                    float(p["scale"]) if "scale" in p else 1.0))
+    return tuple(key)
 
 
 class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
@@ -45,10 +58,15 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         if given:
             raise OptionError(f"rcq_exact: takes no options (got {', '.join(map(repr, given))})")
         self._grids = None
+        self._key = None
         self._box = True
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        if self._grids is None:
+        # what params.update() can change is read anew (as raycast does): the shapes' boxes (a shape moved
+        # or resized), the media's data arrays (a new array, a new JIT index) and their scale
+        key = _scene_key(scene)
+        if self._grids is None or key != self._key:
+            self._key = key
             grids = find_grids(scene)
             for g in grids:
                 if g.wrap != "clamp" or g.filter != "trilinear":

@@ -599,3 +599,74 @@ def test_alpha_with_a_turntable_is_refused_not_ignored(tmp_path, capsys):
     assert main(["render", str(tmp_path / "b.npy"), "-o", str(out), "--orbit", "2", "--alpha", "--res", "8",
                  "-q"]) == 2
     assert "--alpha writes one PNG" in capsys.readouterr().err and not out.exists()
+
+
+def _cube_scene(integrator: str, half: float):
+    """A random 5x6x7 grid on [-0.75, 0.75]^3 in a cube of half-size ``half`` (0.75: the grid's box)."""
+    data = np.random.default_rng(8).uniform(0.2, 1, (5, 6, 7, 1)).astype(np.float32)
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": integrator},
+        "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8},
+                   "to_world": T().look_at(origin=[0.5, 1.2, 3.4], target=[0, 0, 0], up=[0, 1, 0])},
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+        "cube": {"type": "cube", "to_world": T().scale(half), "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": 3.0, "sigma_t": {
+                     "type": "gridvolume", "to_world": T().translate(-0.75).scale(1.5), "data": mi.TensorXf(data)}}}})
+
+
+def test_a_medium_shape_moved_by_params_update_is_rendered_where_it_now_is():
+    """The user animated their scene the Mitsuba way: ``params = mi.traverse(scene)``, the medium's cube
+    shrunk by ``params["cube.vertex_positions"] = 0.5 * ...``, ``params.update()``. volpath renders the
+    smaller cube (image mean 0.525 -> 0.755); raycast and rcq_exact kept rendering the old one (0.526 both
+    times): whether the shape is the grid's box (then a box test replaces ray tracing) was decided once,
+    and only data, scale and albedo changes were seen. Now the shapes' boxes are part of what is checked
+    each render: the updated scene renders the image of a scene loaded with the small cube, bit for bit
+    (raycast and rcq_exact), and a homogeneous ball moved by its ``to_world`` is re-placed too."""
+    for integrator in ("raycast", "rcq_exact"):
+        scene = _cube_scene(integrator, 0.75)
+        before = np.array(mi.render(scene, spp=4, seed=1))
+        params = mi.traverse(scene)
+        params["cube.vertex_positions"] = mi.Float(np.array(params["cube.vertex_positions"]) * 0.5)
+        params.update()
+        moved = np.array(mi.render(scene, spp=4, seed=1))
+        fresh = np.array(mi.render(_cube_scene(integrator, 0.375), spp=4, seed=1))
+        assert np.array_equal(moved, fresh), integrator
+        assert moved.mean() > before.mean() + 0.1, integrator
+    ball = _homogeneous_ball(0.8)
+    params = mi.traverse(ball)
+    mi.render(ball, spp=4, seed=1)
+    params["ball.to_world"] = T().translate([0.4, 0.0, 0.0]).scale(RADIUS)
+    params.update()
+    moved = np.array(mi.render(ball, spp=4, seed=1))
+    fresh = _homogeneous_ball(0.8)
+    p = mi.traverse(fresh)
+    p["ball.to_world"] = T().translate([0.4, 0.0, 0.0]).scale(RADIUS)
+    p.update()
+    assert np.array_equal(moved, np.array(mi.render(fresh, spp=4, seed=1)))
+
+
+def test_rcq_exact_sees_the_data_and_scale_changed_by_params_update():
+    """``rcq_exact`` read its grids once: after ``params["cube.interior_medium.sigma_t.data"]`` tripled
+    and ``params.update()`` it rendered the old image (mean 0.478 before and after; the scale set to 0.1
+    too). Now the media's data arrays and scales are part of what it checks each render: the updated
+    scene renders what a scene loaded with the new values renders, bit for bit, and each change moves the
+    image (more density: darker; a tenth of the scale: brighter)."""
+    scene = _cube_scene("rcq_exact", 0.75)
+    before = np.array(mi.render(scene, spp=4, seed=1))
+    params = mi.traverse(scene)
+    data = np.array(params["cube.interior_medium.sigma_t.data"])
+    params["cube.interior_medium.sigma_t.data"] = mi.TensorXf(data * 3)
+    params.update()
+    denser = np.array(mi.render(scene, spp=4, seed=1))
+    params["cube.interior_medium.scale"] = 0.1
+    params.update()
+    thinner = np.array(mi.render(scene, spp=4, seed=1))
+    fresh = _cube_scene("rcq_exact", 0.75)
+    p = mi.traverse(fresh)
+    p["cube.interior_medium.sigma_t.data"] = mi.TensorXf(data * 3)
+    p.update()
+    assert np.array_equal(denser, np.array(mi.render(fresh, spp=4, seed=1)))
+    p["cube.interior_medium.scale"] = 0.1
+    p.update()
+    assert np.array_equal(thinner, np.array(mi.render(fresh, spp=4, seed=1)))
+    assert denser.mean() < before.mean() - 0.05 and thinner.mean() > before.mean() + 0.2
