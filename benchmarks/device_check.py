@@ -449,7 +449,7 @@ def main(argv=None) -> int:
             # the rows by the mask of written rows (uninitialised memory, UInt64 masks) against zeroed rows
             m, z = (_tf_gradient(args.variant, small, 32, True, masked=flag, **integ) for flag in (True, False))
             from rcq.march.adjoint_tf import TFAdjoint
-            TFAdjoint.MASKED_FROM, TFAdjoint.MASKED_ROWS = 40, 64  # the defaults again
+            TFAdjoint.MASKED_FROM, TFAdjoint.MASKED_ROWS = 65, 64  # the defaults again (the mask off)
             err = float(abs(m - z).max() / abs(z).max())
             passed = bool(err < 1e-5 and np.isfinite(m).all())
             ok &= _record(out, passed, {"tf_masked_rows": integ, "max_rel_vs_zeroed": err},

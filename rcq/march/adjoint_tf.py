@@ -80,7 +80,8 @@ below the float32 rounding of the two-pass :math:`w_\tau` wherever :math:`|w_\ta
 |Q| \le \|\delta C\|_1 c_{max} + |\delta T|`, since :math:`T_{i+1} c_i + C_{\le i} \le c_{max}`
 channel by channel). Nothing is divided (DiffDVR's
 inversion divides by :math:`1 - \alpha`). The rows cost 16 K bytes per ray (K points). From
-:attr:`TFAdjoint.MASKED_FROM` (40) points they are not zeroed: a ray keeps a 64-bit mask of the points
+:attr:`TFAdjoint.MASKED_FROM` points (off by default: measured slower than zeroing on a CPU) they are not
+zeroed: a ray keeps a 64-bit mask of the points
 whose rows it has written, stores a row where it writes it first and adds after, and the sum over rays
 reads the written rows alone (the same adds in the same order: the zeroed rows' bits). Above
 :attr:`TFAdjoint.MASKED_ROWS` (64) points, or above
@@ -276,11 +277,13 @@ class TFAdjoint(_RunSums):
 
     #: from MASKED_FROM to MASKED_ROWS TF points the one pass's rows are not zeroed: each ray keeps a 64-bit
     #: mask of the points whose rows it has written, stores where it writes a row first and adds after, and
-    #: the sum over rays reads its written rows alone. Zeroing the rows cost 0.4 of a forward render at 64
-    #: points (MNI, 256^2); the mask costs an evaluation of the loop's state before the last flush, which
-    #: the zeroing of fewer rows does not repay (measured equal at 16 and 32 points, better from 48 on:
-    #: BENCHMARKS.md, "Rows without zeroing")
-    MASKED_FROM, MASKED_ROWS = 40, 64
+    #: the sum over rays reads its written rows alone. Off by default (MASKED_FROM above MASKED_ROWS): on an
+    #: idle 2-core CPU the mask's per-sample test and its evaluation of the loop's state before the last
+    #: flush cost more than zeroing the rows (MNI, 256^2, 64 points, unshaded: 3.23 forward renders against
+    #: 2.99 zeroed, alternated 15 times; Phong 2.67 against 2.63; 48 points 3.54 against 2.93; BENCHMARKS.md,
+    #: "Rows without zeroing"). Kept, tested bit for bit against zeroed rows, for devices where a memset of
+    #: the rows is dearer than the mask (set MASKED_FROM, e.g. 40)
+    MASKED_FROM, MASKED_ROWS = 65, 64
 
     def _masked(self) -> bool:
         return self.one_pass and self.alpha and self.MASKED_FROM <= self.K <= self.MASKED_ROWS
