@@ -267,18 +267,39 @@ def test_stored_formats_take_their_own_bounds(fmt):
     assert d.max() * np.linalg.norm(grid.to_local[0, :3]) * grid.resolution[0] <= G.max() * (1 + 1e-9)
 
 
-def test_gradients_replay_the_rays_own_step(rng):
+def test_gradients_replay_the_rays_own_step(rng, monkeypatch):
     # The adjoint replay walks the same segments (the same _march_interval, the same walk and
     # step): its gradient agrees with central differences of the float64 twin at the same
     # steps. The step is chosen from the data but held fixed in the derivative, as the layout
     # is (the grid's cached block bounds keep the twin's steps those of the unperturbed data).
+    # The data lie in [0.4, 0.5], inside one TF segment (0.35 to 0.7): there the bound lets each ray take
+    # its own step, 10.6 to 16.4 per voxel over these rays (measured), where data over the TF's whole range
+    # (uniform in [0, 1]) held every ray at the ceiling F_MAX = 64, the same step for all, which a replay
+    # at any one fixed step would have passed (and cost 49 s of central differences at 556 steps a ray).
+    from rcq.march.adaptive import F_MAX
+    from rcq.march.intervals import unit_box_interval_ref
+    from rcq.march.march_ref import adaptive_step_ref
     from tests.test_gradients import KEYS, PTS, TOL, _fd, _rays, _reverse, _scene
 
     o, d = _rays(rng)
     dL = rng.uniform(0, 1, (o.shape[0], 3))
     integrator = {"tf": "linear", "tf_points": PTS, "error_target": 2 * LSB, "samples_per_voxel": 0.5}
+    data = np.random.default_rng(3).uniform(0.4, 0.5, (4, 5, 6)).astype(np.float32)
     for kind in ("data", "tf_points_alpha"):
-        scene, _ = _scene(np.random.default_rng(3), integrator)
+        scene, _ = _scene(np.random.default_rng(3), integrator, data=data)
+        grid, opts = scene.integrator().renderer.grid(scene), scene.integrator().renderer.options
+        M = grid.to_local
+        a, b = o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T
+        hit, t_near, t_far = unit_box_interval_ref(a, b)
+        t0 = np.maximum(t_near, 0.0)
+        on = hit & (t_far > t0)
+        step = adaptive_step_ref(grid, opts, a, b, np.where(on, t0, 0.0), np.where(on, t_far, 0.0), on)
+        rate = grid.voxel_length / step[on]
+        assert rate.max() < F_MAX and rate.max() > 1.2 * rate.min() and rate.min() > opts.samples_per_voxel, rate
+        # The TF enters the bound: a central difference in a TF opacity would move the twin's steps with it
+        # (by 2.7e-4 of the largest entry here), a derivative the renderer does not take; the twin keeps the
+        # unperturbed steps, as the renderer's derivative does
+        monkeypatch.setattr("rcq.march.march_ref.adaptive_step_ref", lambda *args, step=step: step)
         g = _reverse(scene, KEYS.get(kind, f"integrator.{kind}"), o, d, dL)
         # A central difference whose step straddles a kink of the twin's loss (a sample within
         # h of a TF control point: seed 2017354334 at h = 1e-5 gave 2.3e-4, at 1e-6 5e-7) is a
@@ -292,6 +313,7 @@ def test_gradients_replay_the_rays_own_step(rng):
             if errs[-1] < TOL:
                 break  # the shorter step only where the first reference may straddle a kink
         assert min(errs) < TOL, (kind, errs)
+        monkeypatch.undo()
 
 
 @pytest.mark.parametrize("field, value", [("wrap", "repeat"), ("wrap", "mirror"), ("filter", "nearest")])
