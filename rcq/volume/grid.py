@@ -164,6 +164,22 @@ def volume_shapes(scene) -> list:
     return out
 
 
+def _check_null_bsdfs(shapes) -> None:
+    """Every medium's shape has a ``null`` BSDF: volpath renders any other BSDF as a surface there (a
+    ``dielectric`` refracts and reflects, a ``diffuse`` one, Mitsuba's default for a shape without
+    ``<bsdf>``, is opaque), which raycast does not model; rendering the bare medium instead would be
+    another image, silently."""
+    sides = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
+    for shape in shapes:
+        bsdf = shape.bsdf()
+        if bsdf is None or int(bsdf.flags()) & ~int(sides) == int(mi.BSDFFlags.Null):
+            continue
+        raise SceneError(
+            f"the medium's shape {shape.id() or shape.class_name()!r} has a {bsdf.class_name()} BSDF (a shape "
+            "without <bsdf> gets Mitsuba's default 'diffuse'): volpath renders it as a surface, which raycast "
+            "does not model; give the shape <bsdf type=\"null\"/> (a medium's boundary with no surface)")
+
+
 def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
     give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`)."""
@@ -197,6 +213,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
     shapes = volume_shapes(scene)
     if not shapes:
         raise _no_volume()
+    _check_null_bsdfs(shapes)
     if len(shapes) > 1:
         raise SceneError(
             f"the scene has {len(shapes)} media ({', '.join(repr(s.id()) for s in shapes)}); this reader "
@@ -215,6 +232,7 @@ def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None 
     shapes = volume_shapes(scene)
     if not shapes:
         raise _no_volume()
+    _check_null_bsdfs(shapes)
     grids: list[Grid] = []
     for shape in shapes:
         ptr = shape.interior_medium().ptr

@@ -1,0 +1,52 @@
+r"""A user's review of what Mitsuba users bring to ``raycast``: scenes written Mitsuba-style (a medium's shape
+with the BSDF Mitsuba gives it, media parameters that Mitsuba's own plugins let through), values set through
+``mi.traverse`` and ``params.update()``, and bad input. Each test's docstring says what the user did, what
+happened before and what happens now."""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from tests.conftest import grid_scene
+
+
+def _blob(n=8):
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1)
+    return np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.08).astype(np.float32)
+
+
+def _refusal(fn) -> str:
+    """The message of the error ``fn`` raises, through Mitsuba's wrapping (``mi.render`` re-raises an
+    integrator's exception as a RuntimeError whose cause is the original)."""
+    with pytest.raises(Exception) as info:
+        fn()
+    e = info.value
+    while e.__cause__ is not None:
+        e = e.__cause__
+    return f"{type(e).__name__}: {e}"
+
+
+@pytest.mark.parametrize("bsdf", [{"type": "dielectric"}, {"type": "diffuse"}, None],
+                         ids=["dielectric", "diffuse", "no bsdf (Mitsuba's default diffuse)"])
+@pytest.mark.parametrize("tf", [{}, {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.8}], ids=["physical", "TF"])
+def test_a_medium_shape_with_a_surface_bsdf_is_refused_by_name(bsdf, tf):
+    """A Mitsuba user gives the medium's cube a ``dielectric`` BSDF (a glass tank of smoke), a ``diffuse``
+    one, or none at all (Mitsuba then gives every shape a ``diffuse`` BSDF). volpath renders the surface:
+    the dielectric refracts and reflects (measured: image mean 0.748 at 256 spp, a 32^2 perspective view of
+    a 16^3 blob under a constant sky of 1), the diffuse cube is opaque (0.864); raycast ignored the BSDF and
+    rendered the bare medium (0.946 in both), silently another image. Now refused, naming the shape, its
+    BSDF's class and the fix (``<bsdf type="null"/>``), in physical and TF mode alike (a TF scene is the same
+    file with another integrator). A ``null`` BSDF renders as before."""
+    d = grid_scene(_blob(), integrator={"type": "raycast", **tf}, env=[1.0, 1.0, 1.0])
+    if bsdf is None:
+        del d["cube"]["bsdf"]
+    else:
+        d["cube"]["bsdf"] = bsdf
+    scene = mi.load_dict(d)
+    said = _refusal(lambda: mi.render(scene))
+    name = {"dielectric": "SmoothDielectric", "diffuse": "SmoothDiffuse"}[(bsdf or {"type": "diffuse"})["type"]]
+    assert said.startswith("SceneError: ") and "'cube'" in said and name in said and 'type="null"' in said, said
+    d["cube"]["bsdf"] = {"type": "null"}
+    assert np.isfinite(np.array(mi.render(mi.load_dict(d)))).all()
