@@ -50,3 +50,37 @@ def test_a_medium_shape_with_a_surface_bsdf_is_refused_by_name(bsdf, tf):
     assert said.startswith("SceneError: ") and "'cube'" in said and name in said and 'type="null"' in said, said
     d["cube"]["bsdf"] = {"type": "null"}
     assert np.isfinite(np.array(mi.render(mi.load_dict(d)))).all()
+
+
+SUN = {"type": "directional", "direction": [0.3, -0.5, -1.0]}
+
+
+@pytest.mark.parametrize("how", ["load", "params.update"])
+@pytest.mark.parametrize("what", ["albedo", "g"])
+def test_a_nan_albedo_or_phase_g_is_refused_by_name(what, how):
+    """A medium's ``albedo`` of NaN (a value computed upstream that went wrong), or a Henyey-Greenstein ``g``
+    of NaN: Mitsuba's ``hg`` checks ``g`` against (-1, 1) with comparisons that NaN passes, and nothing
+    checks the albedo; through ``mi.traverse`` and ``params.update()`` neither is checked (``g = 1`` passes
+    too, which ``hg`` refuses at load). raycast rendered every pixel NaN (physical mode, a sun and a constant
+    sky), where a NaN ``scale`` was refused. Now refused as the scale is: a SceneError naming the medium's
+    ``albedo`` (finite) or the phase function's ``g`` (finite, in (-1, 1)) and the value."""
+    def scene_dict(value):
+        d = grid_scene(_blob(), albedo=value if what == "albedo" else 0.5, env=[1.0, 1.0, 1.0])
+        d["sun"] = SUN
+        d["cube"]["interior"]["phase"] = {"type": "hg", "g": value if what == "g" else 0.3}
+        return d
+
+    good = 0.5 if what == "albedo" else 0.3
+    bad = [float("nan")] + ([1.0, -1.5] if what == "g" and how == "params.update" else [])
+    for value in bad:
+        if how == "load":
+            scene = mi.load_dict(scene_dict(value))
+        else:
+            scene = mi.load_dict(scene_dict(good))
+            assert np.isfinite(np.array(mi.render(scene))).all()
+            params = mi.traverse(scene)
+            key = "cube.interior_medium." + ("albedo.value.value" if what == "albedo" else "phase_function.g")
+            params[key] = value
+            params.update()
+        said = _refusal(lambda s=scene: mi.render(s))
+        assert said.startswith("SceneError: ") and f"'{what}'" in said and f"{value:g}" in said, said

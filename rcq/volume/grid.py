@@ -301,6 +301,9 @@ def _phase(med, params):
         phase_g = 0.0
     elif phase_name == "HGPhaseFunction" and "phase_function.g" in params:
         phase_g = float(np.array(params["phase_function.g"]).ravel()[0])
+        # hg's own check, g <= -1 || g >= 1, lets NaN through, and params.update() checks nothing
+        if not -1.0 < phase_g < 1.0:
+            raise SceneError(f"the medium's phase function 'g' must be a finite number in (-1, 1) (got {phase_g:g})")
     return phase_name, phase_g
 
 
@@ -318,6 +321,8 @@ def _albedo(params, default):
     if "albedo.value.value" not in params:
         return default, None
     values = np.array(params["albedo.value.value"], dtype=np.float64).ravel()
+    if not np.all(np.isfinite(values)):  # as the scale: NaN would make every scattering pixel NaN
+        raise SceneError(f"the medium's 'albedo' must be finite (got {', '.join(f'{v:g}' for v in values)})")
     rgb = tuple(float(v) for v in values) if values.size > 1 and np.ptp(values) > 0 else None
     return float(values[0]), rgb
 
