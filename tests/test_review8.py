@@ -84,3 +84,28 @@ def test_a_nan_albedo_or_phase_g_is_refused_by_name(what, how):
             params.update()
         said = _refusal(lambda s=scene: mi.render(s))
         assert said.startswith("SceneError: ") and f"'{what}'" in said and f"{value:g}" in said, said
+
+
+def test_a_window_closed_to_one_value_through_params_update_is_accepted():
+    """A window TF loaded with ``tf_lo=0.2, tf_hi=0.6``; the user animates ``params["integrator.tf_lo"]`` up
+    to 0.6, the window's other end (a window of one value: allowed, ``lo <= hi``; the XML ``tf_lo=0.6
+    tf_hi=0.6`` loads). ``params.update()`` refused it: "window needs lo <= hi (got lo=0.6000000238418579,
+    hi=0.6)", the traversed value being float32 (0.6 rounds up) and the XML one float64. The kernel compares
+    the data against float32 bounds, so the check now compares them in float32 too: the update is accepted and
+    renders bit for bit the freshly loaded scene with ``tf_lo=tf_hi=0.6`` (data holding exactly 0.6, which
+    the one-value window shows); a ``tf_lo`` above ``tf_hi`` in float32 is still refused."""
+    from rcq.errors import OptionError
+
+    data = np.zeros((8, 8, 8), np.float32)
+    data[:, :, 4:] = 0.6
+    tf = {"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 0.6, "tf_alpha": 0.5}
+    scene = mi.load_dict(grid_scene(data, integrator=tf))
+    params = mi.traverse(scene)
+    params["integrator.tf_lo"] = 0.6
+    params.update()
+    img = np.array(mi.render(scene, seed=0))
+    ref = np.array(mi.render(mi.load_dict(grid_scene(data, integrator={**tf, "tf_lo": 0.6})), seed=0))
+    assert ref.max() > 0.1 and np.array_equal(img, ref)
+    params["integrator.tf_lo"] = 0.61
+    with pytest.raises(OptionError, match="window needs lo <= hi"):
+        params.update()

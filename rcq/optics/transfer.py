@@ -272,7 +272,9 @@ class WindowTF:
             val = getattr(self, name)
             if not isinstance(val, (int, float)) or not math.isfinite(val):
                 raise OptionError(f"transfer function: window '{name}' must be a finite number (got {val!r})")
-        if not self.lo <= self.hi:
+        # or equal in float32, as the kernel compares them (a traversed end is float32, an XML one float64:
+        # 0.6 and 0.6 differ)
+        if not (self.lo <= self.hi or np.float32(self.lo) == np.float32(self.hi)):
             raise OptionError(f"transfer function: window needs lo <= hi (got lo={self.lo}, hi={self.hi})")
         object.__setattr__(self, "color", tuple(_color3("color", self.color)))
         object.__setattr__(self, "outside_color", tuple(_color3("outside_color", self.outside_color)))
