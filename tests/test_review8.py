@@ -18,14 +18,17 @@ def _blob(n=8):
 
 
 def _refusal(fn) -> str:
-    """The message of the error ``fn`` raises, through Mitsuba's wrapping (``mi.render`` re-raises an
-    integrator's exception as a RuntimeError whose cause is the original)."""
+    """``"ErrorClass: message"`` of the error ``fn`` raises, through Mitsuba's wrapping: ``mi.render``
+    re-raises an integrator's exception as a RuntimeError whose cause is the original; the scene loader
+    as a RuntimeError whose text ends with the original's traceback (its last line)."""
     with pytest.raises(Exception) as info:
         fn()
     e = info.value
     while e.__cause__ is not None:
         e = e.__cause__
-    return f"{type(e).__name__}: {e}"
+    last = str(e).strip().splitlines()[-1].strip()
+    return last if type(e) is RuntimeError and last.startswith(("OptionError: ", "SceneError: ")) \
+        else f"{type(e).__name__}: {e}"
 
 
 @pytest.mark.parametrize("bsdf", [{"type": "dielectric"}, {"type": "diffuse"}, None],
@@ -109,3 +112,32 @@ def test_a_window_closed_to_one_value_through_params_update_is_accepted():
     params["integrator.tf_lo"] = 0.61
     with pytest.raises(OptionError, match="window needs lo <= hi"):
         params.update()
+
+
+@pytest.mark.parametrize("tf, key", [
+    ({"type": "window", "lo": 0.2, "hi": 0.8, "colour": [1, 0, 0]}, "colour"),
+    ({"type": "levoy", "iso": 0.5, "Alpha": 0.2}, "Alpha"),
+    ({"type": "linear", "units": "percentile", "points": [[0, 0, 0, 0, 0], [100, 1, 1, 1, 0.5]]}, "units"),
+], ids=["window colour", "levoy Alpha", "linear percentile units"])
+def test_a_tf_file_with_a_key_its_type_does_not_take_is_refused_by_name(tmp_path, tf, key):
+    """A scene's ``tf="my.json"`` holding a window TF whose colour is spelt ``colour`` (red meant), a Levoy TF
+    with ``Alpha``, or a linear TF in ``"units": "percentile"`` (a preset's key: ``--preset`` resolves
+    percentiles against the data, a scene's TF is in data units). The keys were ignored silently: the window
+    rendered white, the Levoy TF with opacity 1, the percentiles 0 and 100 were taken as data values (on the
+    blob, data in [0, 1], the ramp reached opacity 0.005 instead of 0.5). The XML options refuse an unknown
+    name; now the JSON does too: an OptionError naming the key, the TF's type and the keys it takes
+    (``name``, ``description``, ``source`` and ``comment`` are kept as notes), and for ``units`` that
+    percentiles are a preset's."""
+    import json
+
+    path = tmp_path / "my.json"
+    path.write_text(json.dumps(tf), encoding="utf-8")
+    scene = lambda: mi.load_dict(grid_scene(_blob(), integrator={"type": "raycast", "tf": str(path)}))  # noqa: E731
+    said = _refusal(scene)
+    assert said.startswith("OptionError: ") and f"'{key}'" in said and repr(tf["type"]) in said, said
+    assert ("preset" in said) if key == "units" else ("takes" in said), said
+    noted = {k: v for k, v in tf.items() if k != key} | {"comment": "mine", "source": "me"}
+    if key == "units":
+        noted["points"] = [[0, 0, 0, 0, 0], [1, 1, 1, 1, 0.5]]
+    path.write_text(json.dumps(noted), encoding="utf-8")
+    assert np.array(mi.render(scene())).max() > 0

@@ -497,12 +497,29 @@ def window_level_tf(window: float, level: float, alpha: float = 1.0, color=(1.0,
     return color_opacity_tf([[lo, *rgb]], opacity)
 
 
+#: the keys of each JSON TF type besides ``type`` (a key not here is refused, as an unknown XML option is)
+_JSON_KEYS = {"linear": ("points",), "window": ("lo", "hi", "color", "alpha", "outside_color"),
+              "levoy": ("iso", "radius", "color", "alpha"), "color_opacity": ("color", "opacity"),
+              "colormap": ("colormap", "range", "opacity", "samples"),
+              "window_level": ("window", "level", "alpha", "color", "colormap")}
+#: keys kept as notes in any TF (JSON has no comments)
+_JSON_NOTES = ("name", "description", "source", "comment")
+
+
 def from_json(obj: dict) -> TransferFunction:
     """A TF from its JSON form (see the module docstring)."""
     kinds = "'linear', 'window', 'levoy', 'color_opacity', 'colormap', 'window_level'"
     if not isinstance(obj, dict) or "type" not in obj:
         raise OptionError(f"transfer function JSON must be an object with a 'type' of {kinds}")
     kind = obj["type"]
+    takes = _JSON_KEYS.get(kind) if isinstance(kind, str) else None
+    stray = sorted(set(obj) - set(takes) - {"type"} - set(_JSON_NOTES)) if takes is not None else []
+    if "units" in stray:
+        raise OptionError(f"transfer function JSON of type {kind!r}: 'units' is a preset's key (rcq render "
+                          "--preset resolves percentiles against the data); a scene's TF is in data units")
+    if stray:
+        raise OptionError(f"transfer function JSON of type {kind!r}: unknown key(s) {', '.join(map(repr, stray))}; "
+                          f"it takes {', '.join(map(repr, takes))} (and notes: {', '.join(map(repr, _JSON_NOTES))})")
     try:
         if kind == "color_opacity":
             return color_opacity_tf(obj["color"], obj["opacity"])
