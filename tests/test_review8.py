@@ -141,3 +141,26 @@ def test_a_tf_file_with_a_key_its_type_does_not_take_is_refused_by_name(tmp_path
         noted["points"] = [[0, 0, 0, 0, 0], [1, 1, 1, 1, 0.5]]
     path.write_text(json.dumps(noted), encoding="utf-8")
     assert np.array(mi.render(scene())).max() > 0
+
+
+def test_a_preset_file_with_a_misspelt_key_is_refused_by_name(tmp_path):
+    """``rcq render scan.nii.gz --preset my.json`` with a preset file whose percentile units are spelt
+    ``"unit": "percentile"`` (or ``"Shading"``): the key was ignored, the preset taken in data units (its
+    percentiles 0 to 100 as data values: on a CT in HU a ramp over [0, 100] HU instead of the scan's range),
+    silently. Now an OptionError naming the file, the key and the keys a preset takes; a bare TF object (with
+    a ``type``) is still a TF in data units, and the bundled presets still load."""
+    import json
+
+    from rcq.errors import OptionError
+    from rcq.scan import presets
+
+    tf = {"type": "linear", "points": [[0, 0, 0, 0, 0], [100, 1, 1, 1, 0.5]]}
+    for key, value in (("unit", "percentile"), ("Shading", {"shading": "phong"})):
+        path = tmp_path / f"{key}.json"
+        path.write_text(json.dumps({"name": "mine", "tf": tf, key: value}), encoding="utf-8")
+        with pytest.raises(OptionError, match=rf"{path.name}.*unknown key\(s\) '{key}'.*'units'"):
+            presets.load(str(path))
+    path = tmp_path / "ok.json"
+    path.write_text(json.dumps({"name": "mine", "comment": "mine", "tf": tf, "units": "percentile"}), encoding="utf-8")
+    assert presets.load(str(path)).units == "percentile"
+    assert all(presets.load(n).tf for n in presets.names() if n != "auto")

@@ -36,6 +36,8 @@ from rcq.errors import OptionError, read_json
 from rcq.optics import transfer
 
 SHADING_KEYS = ("shading", "ambient", "diffuse", "specular", "shininess")
+#: the keys of a preset file (``comment``: a note, JSON having no comments)
+PRESET_KEYS = ("name", "description", "source", "comment", "units", "tf", "shading")
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,10 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
         obj["tf"] = {k: v for k, v in obj["tf"].items() if k != "units"}
     if "tf" not in obj:
         raise OptionError(f"{where}: a preset needs a 'tf' (a transfer function's JSON form)")
+    stray = sorted(set(obj) - set(PRESET_KEYS))
+    if stray:  # a misspelt "units" would leave the preset in data units, silently
+        raise OptionError(f"{where}: unknown key(s) {', '.join(map(repr, stray))}; a preset takes "
+                          f"{', '.join(map(repr, PRESET_KEYS))}")
     units = obj.get("units", "data")
     if units not in ("data", "percentile"):
         raise OptionError(f"{where}: 'units' must be 'data' or 'percentile' (got {units!r})")
