@@ -385,10 +385,21 @@ class VolumeRenderer:
         if unknown:
             raise OptionError(f"raycast: 'volume_tf' names {', '.join(map(repr, unknown))}, not a volume's "
                               f"shape here; the volumes' shapes are {', '.join(map(repr, ids))}")
-        modes = {g.shape_id: self.options.for_volume(g.shape_id).physical for g in grids}
+        for g in grids:  # a medium in several shapes is one volume: one TF, under any one of its shapes' ids
+            named = [s.id() for s in g.shapes if s.id() in overrides]
+            if len(named) > 1:
+                raise OptionError(f"raycast: 'volume_tf' names {', '.join(map(repr, named))}, shapes of one medium "
+                                  "(one volume, one TF): give it under one of their ids")
+        modes = {g.shape_id: self.options.for_volume(self._tf_key(g)).physical for g in grids}
         if len(set(modes.values())) > 1:
             raise OptionError("raycast: every volume is rendered in physical mode or every one with a TF; "
                               + ", ".join(f"{k!r} {'physical' if v else 'TF'}" for k, v in modes.items()))
+
+    def _tf_key(self, g: Grid) -> str:
+        """The id ``volume_tf`` gives ``g``'s TF under: that of whichever of its shapes it names (a medium in
+        several shapes is one volume), else its first shape's."""
+        overrides = self.options.volume_overrides()
+        return next((s.id() for s in g.shapes if s.id() in overrides), g.shape_id)
 
     def _warn_about(self, scene, g: Grid) -> None:
         if not self.options.physical:
@@ -451,7 +462,7 @@ class VolumeRenderer:
         index = [h.medium.ptr for h in grids].index(g.medium.ptr)
         steps = []
         for h in grids:
-            o = self.options.for_volume(h.shape_id)
+            o = self.options.for_volume(self._tf_key(h))
             steps.append(h.voxel_length / min(o.shadow_samples_per_voxel, o.samples_per_voxel))
         return MediaExit(scene, tuple(transition_table(scene, [h.medium for h in grids])), tuple(grids),
                          tuple(steps), index)
@@ -498,15 +509,15 @@ class VolumeRenderer:
         self._check_volume_tf(grids)  # again: set_options may have changed volume_tf since the grids were read
         lights, view = self._lights_and_view(scene)
         if len(grids) == 1:
-            return [make_plan(grids[0], self.options.for_volume(grids[0].shape_id), lights, view,
+            return [make_plan(grids[0], self.options.for_volume(self._tf_key(grids[0])), lights, view,
                               scatter=self.scattering(scene), caches=self.caches)]
         # single scattering: each volume's samples with its own albedo and phase; shadow rays through
         # every volume (rcq.march.scatter.media_shadow_transmittance)
-        plans = [make_plan(g, self.options.for_volume(g.shape_id), lights, view,
+        plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), lights, view,
                            scatter=self.scattering(scene, g), caches=c)
                  for g, c in zip(grids, self._volume_caches, strict=True)]
         if len({p.compositor.with_color for p in plans}) > 1:  # one makes colour, another none
-            plans = [make_plan(g, self.options.for_volume(g.shape_id), lights, view,
+            plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), lights, view,
                                scatter=self.scattering(scene, g), caches=c, with_color=True)
                      for g, c in zip(grids, self._volume_caches, strict=True)]
         return plans
@@ -934,7 +945,7 @@ class VolumeRenderer:
         gradient's in TF mode, rcq.march.skip "Gradients"). Its lookup is the bricked one, read one sample
         ahead (equal values bit for bit, rcq.volume.packed). None elsewhere, or with
         :attr:`forward_primal` off."""
-        opts = self.options.for_volume(self.grids(scene)[0].shape_id)  # the image's own TF (volume_tf)
+        opts = self.options.for_volume(self._tf_key(self.grids(scene)[0]))  # the image's own TF (volume_tf)
         if not (self.forward_primal and opts.tf is not None and opts.order == "post" and not opts.needs_gradient
                 and set(inputs) == {"sigma_t.data"}):
             return None

@@ -164,3 +164,48 @@ def test_a_preset_file_with_a_misspelt_key_is_refused_by_name(tmp_path):
     path.write_text(json.dumps({"name": "mine", "comment": "mine", "tf": tf, "units": "percentile"}), encoding="utf-8")
     assert presets.load(str(path)).units == "percentile"
     assert all(presets.load(n).tf for n in presets.names() if n != "auto")
+
+
+def _shared_medium_scene(volume_tf=None):
+    """One medium (by id) inside a cube 'c1' and a sphere 'c2', a window TF on the integrator."""
+    integrator = {"type": "raycast", "tf": "window", "tf_lo": 0.3, "tf_hi": 1.0}
+    if volume_tf is not None:
+        integrator["volume_tf"] = volume_tf
+    d = grid_scene(_blob(), integrator=integrator, env=[1.0, 0.8, 0.6], res=(16, 16))
+    d["fog"] = d["cube"].pop("interior")
+    d["c1"] = {**d.pop("cube"), "to_world": mi.ScalarTransform4f().translate([-0.5, 0, 0]).scale(0.45),
+               "interior": {"type": "ref", "id": "fog"}}
+    d["c2"] = {"type": "sphere", "center": [0.5, 0, 0], "radius": 0.45, "bsdf": {"type": "null"},
+               "interior": {"type": "ref", "id": "fog"}}
+    return d
+
+
+RED = {"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 0 0 0.5"}
+GREEN = {"tf": "linear", "tf_points": "0 0 0 0 0; 1 0 1 0 0.5"}
+
+
+@pytest.mark.parametrize("named", ["c1", "c2"])
+def test_volume_tf_reaches_a_medium_held_by_several_shapes_by_any_of_their_ids(named):
+    """One medium given by id to a cube ``c1`` and a sphere ``c2`` (one volume, README), and
+    ``volume_tf='{"c1": {...}}'`` to give that volume a red TF. Naming one shape of the two was ignored
+    silently (the integrator's window TF rendered, image mean (1, 0.81, 0.62) as without volume_tf), naming
+    the other gave the whole volume the TF, and naming both with different TFs took one of them (the green,
+    mean (0.95, 0.78, 0.57)): the TF was looked up by the volume's first shape alone, while the check
+    accepted the ids of all its shapes. Now either shape's id gives the volume its TF (bit for bit the image
+    of that TF on the integrator), and naming two shapes of one volume is refused, naming both."""
+    from rcq.errors import OptionError
+
+    img = np.array(mi.render(mi.load_dict(_shared_medium_scene(json_dumps({named: RED}))), seed=0))
+    plain = _shared_medium_scene()
+    plain["integrator"] = {"type": "raycast", **RED}
+    ref = np.array(mi.render(mi.load_dict(plain), seed=0))
+    assert np.array_equal(img, ref)
+    scene = mi.load_dict(_shared_medium_scene(json_dumps({"c1": RED, "c2": GREEN})))
+    said = _refusal(lambda: mi.render(scene))
+    assert said.startswith(OptionError.__name__) and "'c1'" in said and "'c2'" in said and "one" in said, said
+
+
+def json_dumps(obj) -> str:
+    import json
+
+    return json.dumps(obj)
