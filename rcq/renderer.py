@@ -84,6 +84,22 @@ def _to_spectrum(color):
     return mi.Spectrum(color)
 
 
+def _check_unseen_media(scene, grids) -> None:
+    """SceneError for a medium that volpath marches and raycast would not see: a sensor's medium or a
+    shape's exterior that is no shape's interior (the air a camera sits in). raycast reads media inside
+    shapes (:func:`rcq.volume.grid.volume_shapes`)."""
+    ours = {g.medium.ptr for g in grids}
+    where = [(f"the medium of sensor {s.id() or i!r}", s.get_medium()) for i, s in enumerate(scene.sensors())]
+    where += [(f"the exterior of shape {sh.id() or sh.class_name()!r}", sh.exterior_medium())
+              for sh in scene.shapes() if sh.is_medium_transition()]
+    for what, med in where:
+        if med is not None and med.ptr not in ours:
+            raise SceneError(
+                f"the medium {med.id() or med.class_name()!r}, {what}, is no shape's interior: volpath attenuates "
+                "rays in it, raycast reads only media inside shapes (a shape's interior, which a sensor's medium "
+                "or an exterior may name); put it inside a shape or remove the reference")
+
+
 #: ``camera_medium`` not given: the medium of the sensor being rendered (:attr:`VolumeRenderer.sensor`)
 _SENSORS = object()
 
@@ -360,6 +376,7 @@ class VolumeRenderer:
                     cache.clear()
             self._gradient_skip.clear()
             grids = find_grids(scene, self.options.data_format, previous)
+            _check_unseen_media(scene, grids)
             self._check_volume_tf(grids)
             self._volume_caches = [self.caches] + [{name: Cache() for name in CACHES} for _ in grids[1:]]
             self._grid, self._grids = grids[0], grids

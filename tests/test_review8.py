@@ -209,3 +209,27 @@ def json_dumps(obj) -> str:
     import json
 
     return json.dumps(obj)
+
+
+@pytest.mark.parametrize("where", ["sensor", "exterior"])
+def test_a_medium_that_is_no_shapes_interior_is_refused_by_name(where):
+    """A Mitsuba scene with air: a homogeneous medium ``air`` (sigma_t 0.3) that the camera sits in
+    (``<ref name="medium" id="air"/>`` in the sensor), or that is the volume's cube's ``exterior``, and no
+    shape holding it as its interior. volpath attenuates every ray in the air (to its first surface, or
+    from the cube on: image mean 0.029 against raycast's 0.97 for the sensor in the air, 32^2, 512 spp);
+    raycast ignored the air silently (it reads media inside shapes only). Now refused, naming the medium
+    and where it is, with what raycast models; a sensor whose medium is the volume's own still renders."""
+    d = grid_scene(_blob(), env=[1.0, 1.0, 1.0])
+    d["air"] = {"type": "homogeneous", "sigma_t": 0.3, "albedo": 0.0}
+    if where == "sensor":
+        d["sensor"]["medium"] = {"type": "ref", "id": "air"}
+    else:
+        d["cube"]["exterior"] = {"type": "ref", "id": "air"}
+    scene = mi.load_dict(d)
+    said = _refusal(lambda: mi.render(scene))
+    assert said.startswith("SceneError: ") and "'air'" in said and where in said, said
+    inside = grid_scene(_blob(), env=[1.0, 1.0, 1.0])
+    inside["fog"] = inside["cube"].pop("interior")
+    inside["cube"]["interior"] = {"type": "ref", "id": "fog"}
+    inside["sensor"]["medium"] = {"type": "ref", "id": "fog"}
+    assert np.isfinite(np.array(mi.render(mi.load_dict(inside)))).all()
