@@ -164,6 +164,22 @@ def volume_shapes(scene) -> list:
     return out
 
 
+def _check_null_bsdfs(shapes) -> None:
+    """Every medium's shape has a ``null`` BSDF: volpath renders any other BSDF as a surface there (a
+    ``dielectric`` refracts and reflects, a ``diffuse`` one, Mitsuba's default for a shape without
+    ``<bsdf>``, is opaque), which raycast does not model; rendering the bare medium instead would be
+    another image, silently."""
+    sides = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
+    for shape in shapes:
+        bsdf = shape.bsdf()
+        if bsdf is None or int(bsdf.flags()) & ~int(sides) == int(mi.BSDFFlags.Null):
+            continue
+        raise SceneError(
+            f"the medium's shape {shape.id() or shape.class_name()!r} has a {bsdf.class_name()} BSDF (a shape "
+            "without <bsdf> gets Mitsuba's default 'diffuse'): volpath renders it as a surface, which raycast "
+            "does not model; give the shape <bsdf type=\"null\"/> (a medium's boundary with no surface)")
+
+
 def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
     give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`)."""
@@ -197,6 +213,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
     shapes = volume_shapes(scene)
     if not shapes:
         raise _no_volume()
+    _check_null_bsdfs(shapes)
     if len(shapes) > 1:
         raise SceneError(
             f"the scene has {len(shapes)} media ({', '.join(repr(s.id()) for s in shapes)}); this reader "
@@ -215,6 +232,7 @@ def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None 
     shapes = volume_shapes(scene)
     if not shapes:
         raise _no_volume()
+    _check_null_bsdfs(shapes)
     grids: list[Grid] = []
     for shape in shapes:
         ptr = shape.interior_medium().ptr
@@ -283,6 +301,9 @@ def _phase(med, params):
         phase_g = 0.0
     elif phase_name == "HGPhaseFunction" and "phase_function.g" in params:
         phase_g = float(np.array(params["phase_function.g"]).ravel()[0])
+        # hg's own check, g <= -1 || g >= 1, lets NaN through, and params.update() checks nothing
+        if not -1.0 < phase_g < 1.0:
+            raise SceneError(f"the medium's phase function 'g' must be a finite number in (-1, 1) (got {phase_g:g})")
     return phase_name, phase_g
 
 
@@ -300,6 +321,8 @@ def _albedo(params, default):
     if "albedo.value.value" not in params:
         return default, None
     values = np.array(params["albedo.value.value"], dtype=np.float64).ravel()
+    if not np.all(np.isfinite(values)):  # as the scale: NaN would make every scattering pixel NaN
+        raise SceneError(f"the medium's 'albedo' must be finite (got {', '.join(f'{v:g}' for v in values)})")
     rgb = tuple(float(v) for v in values) if values.size > 1 and np.ptp(values) > 0 else None
     return float(values[0]), rgb
 
