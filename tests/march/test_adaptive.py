@@ -217,11 +217,26 @@ def test_bound_holds_against_the_float64_twin(rng, mode):
 
     ref = out(64.0)
     fine = A * (h / 64) ** 2 + B * (h / 64)
+    # The bound's documented gap (rcq.march.adaptive, "Where it is not a bound"): a piece of a block shorter
+    # than an eighth of a voxel adds nothing, so a ray whose whole chord is such a sliver has A = B = 0 (seed
+    # 2538794090: a chord of 0.075 h, an error of 1.3e-11). Its error has a bound of its own: both estimates
+    # composite optical depths within [0, tau_s], tau_s = L tau_max over the chord L, so T lies in
+    # [exp(-tau_s), 1] and C in [0, (1 - exp(-tau_s)) c_max] for each, and they differ by at most
+    # (1 - exp(-tau_s)) max(c_max, 1); tau_max = scale max(data) (physical) or -log(1 - alpha_max) / h (a TF).
+    res = np.array(grid.resolution, np.float64)
+    nudge = 0.25 / np.max(np.abs(b) * res, axis=1)  # the walk's, in bound_sums_ref
+    sliver = active & (t1 - t0 <= 0.5 * nudge)
+    if opts.tf is None:
+        tau_max = grid.scale * float(grid.data.max())
+    else:
+        alpha_max = float(np.max(opts.tf.points[:, 4])) if hasattr(opts.tf, "points") else opts.tf.alpha
+        tau_max = -np.log1p(-min(alpha_max, 1 - 1e-6)) / h
+    gap = np.where(sliver, -np.expm1(-(t1 - t0) * tau_max), 0.0)
     worst = 0.0
     for f in (0.5, 1.0, 2.0, 4.0):
         l = h / f
         err = np.abs(out(f) - ref).max(axis=1)
-        bound = A * l * l + B * l + fine
+        bound = A * l * l + B * l + fine + gap
         assert np.all(err <= bound + 1e-12), np.max(err - bound)
         worst = max(worst, float(np.max(err / np.maximum(bound, 1e-30))))
     # a bound 10^4 times smaller would fail: the check has errors to check (the bound is
