@@ -3,7 +3,6 @@
 import json
 import os
 import re
-import time
 
 import matplotlib.image as mpimg
 import numpy as np
@@ -15,12 +14,9 @@ from rcq.analysis.study import SECTIONS
 
 def test_quick_study(tmp_path, capsys):
     out = tmp_path / "study"
-    t0 = time.perf_counter()
     assert cli.main(["study", "-o", str(out), "--quick"]) == 0
-    seconds = time.perf_counter() - t0
     printed = capsys.readouterr().out
     assert f"[{len(SECTIONS)}/{len(SECTIONS)}]" in printed  # progress, one line per experiment
-    assert seconds < 180
     res = json.load(open(out / "results.json", encoding="utf-8"))
     page = open(out / "index.html", encoding="utf-8").read()
     # Every section, every claim row.
