@@ -272,9 +272,9 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     # 3. multiple scattering left out
     if scattering:
         full = render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1}),
-                      spp=spp_vp * (2 if quick else 4), seed=77)
+                      spp=spp_vp * (2 if quick else 4), seed=77)[..., :3]  # RGB: an rgba film's alpha is no light
         tick()
-        single = vp.mean(axis=0)
+        single = vp.mean(axis=0)  # render_batches' RGB
         result["multiple_scattering"] = {
             "mean_full": float(full.mean()), "mean_single": float(single.mean()),
             "relative_missing": float((full.mean() - single.mean()) / max(full.mean(), 1e-12)),

@@ -1,0 +1,76 @@
+r"""A user's review of the command-line workflows on scenes written Mitsuba-style (a film with
+``pixel_format`` ``rgba`` or ``luminance``, a crop window, several sensors), resumed and interrupted runs,
+and the reports they write. Each test's docstring says what the user did, what happened before and what
+happens now, with the numbers measured."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from rcq.cli import main
+from rcq.io.volfile import write_vol
+
+
+def _blob(n=10):
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1)
+    return np.exp(-((x - .4) ** 2 + (y - .5) ** 2 + (z - .6) ** 2) / 0.06).astype(np.float32)
+
+
+def _scene(folder, *, integrator='<integrator type="raycast"/>', medium="", film="", res=16, name="s.xml"):
+    """A scene file in ``folder``, Mitsuba-style: a cube medium on ``data/blob.vol`` under a constant sky,
+    its film ``res`` pixels square with ``film``'s extra properties."""
+    (folder / "data").mkdir(parents=True, exist_ok=True)
+    write_vol(str(folder / "data" / "blob.vol"), _blob())
+    text = f"""<scene version="3.0.0">
+    <default name="spp" value="2"/>
+    <default name="res" value="{res}"/>
+    {integrator}
+    <sensor type="perspective">
+        <float name="fov" value="40"/>
+        <transform name="to_world"><lookat origin="0.9, 1.1, 3.4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$res"/><integer name="height" value="$res"/>
+            {film}
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+    <emitter type="constant"><rgb name="radiance" value="1, 0.8, 0.6"/></emitter>
+    <shape type="cube">
+        <bsdf type="null"/>
+        <medium type="heterogeneous" name="interior">
+            {medium}
+            <volume type="gridvolume" name="sigma_t">
+                <string name="filename" value="data/blob.vol"/>
+                <transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/></transform>
+            </volume>
+        </medium>
+    </shape>
+</scene>
+"""
+    path = folder / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_compare_on_an_rgba_film_leaves_the_alpha_channel_out_of_the_multiple_scattering(tmp_path, capsys):
+    """A user compares a scattering scene (albedo 0.5, scale 3, a constant sky) whose film has
+    ``pixel_format="rgba"``, as Mitsuba users write for compositing. The report said "multiple scattering
+    left out: 9.1 % of the light" (``compare.json``: ``mean_full`` 0.800), where the same scene with an RGB
+    film says 0.8 % (``mean_full`` 0.733): the unlimited-depth volpath image's mean was taken over its four
+    channels, the film's alpha (1 in every pixel) among them, and the max_depth=2 image's over RGB. Now
+    both over RGB: the rgba film's share and means are the RGB film's (the same renders: equal to 1e-6)."""
+    medium = '<float name="albedo" value="0.5"/><float name="scale" value="3"/>'
+    shares = {}
+    for fmt in ("rgb", "rgba"):
+        scene = _scene(tmp_path / fmt, medium=medium, film=f'<string name="pixel_format" value="{fmt}"/>')
+        out = tmp_path / f"cmp_{fmt}"
+        assert main(["compare", str(scene), "-o", str(out), "--quick", "--res", "8", "-q"]) == 0
+        shares[fmt] = json.loads((out / "compare.json").read_text(encoding="utf-8"))["multiple_scattering"]
+    capsys.readouterr()
+    rgb, rgba = shares["rgb"], shares["rgba"]
+    assert 0 < rgb["relative_missing"] < 0.2, rgb
+    for k in ("mean_full", "mean_single", "relative_missing"):
+        assert abs(rgba[k] - rgb[k]) <= 1e-6, (k, rgba, rgb)
