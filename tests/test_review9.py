@@ -74,3 +74,41 @@ def test_compare_on_an_rgba_film_leaves_the_alpha_channel_out_of_the_multiple_sc
     assert 0 < rgb["relative_missing"] < 0.2, rgb
     for k in ("mean_full", "mean_single", "relative_missing"):
         assert abs(rgba[k] - rgb[k]) <= 1e-6, (k, rgba, rgb)
+
+
+def _csv(path):
+    import csv
+
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_a_sweep_of_a_luminance_film_writes_its_tables_and_grey_differences(tmp_path, capsys):
+    """A user sweeps f on a scene whose film has ``pixel_format="luminance"`` (one channel, Y, as Mitsuba
+    writes it), with a reference at f = 8. Every image was rendered and written, then the sweep failed with
+    "rcq: error: Third dimension must be 3 or 4" (exit 2): the difference image of a one-channel render went
+    to the PNG writer as (H, W, 1); no results.csv, results.json nor contact sheet. Now the difference PNG is
+    grey (RGB), and the tables are written: the CSV's RMSE and maximum against the reference are those of
+    the EXR files' Y recomputed with NumPy (to float32 rounding)."""
+    from rcq.io.images import read_exr
+
+    scene = _scene(tmp_path, film='<string name="pixel_format" value="luminance"/>', res=10,
+                   integrator='<integrator type="raycast"><float name="samples_per_voxel" value="$f"/>'
+                              '</integrator><default name="f" value="1"/>')
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(scene), "--param", "f=1,2", "--reference", "f=8", "-o", str(out), "-q"]) == 0, \
+        capsys.readouterr().err
+    ref = read_exr(str(out / "reference.exr"))
+    assert ref.shape == (10, 10, 1)
+    rows = _csv(out / "results.csv")
+    for row in rows:
+        img = read_exr(str(out / f"f-{row['f']}.exr")).astype(np.float64)
+        d = img - ref
+        assert abs(float(row["rmse_vs_reference"]) - np.sqrt(np.mean(d * d))) <= 1e-7
+        assert abs(float(row["max_abs_vs_reference"]) - np.abs(d).max()) <= 1e-7
+    assert float(rows[0]["rmse_vs_reference"]) > 1e-4  # f = 1 is not f = 8
+    import matplotlib.image as mpimg
+
+    diff = mpimg.imread(out / "diff_f-2.png")
+    assert diff.shape[:2] == (10, 10) and diff.ndim == 3 and np.all(diff[..., 0] == diff[..., 1])
+    assert (out / "contact_sheet.png").stat().st_size > 1000

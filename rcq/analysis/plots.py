@@ -88,7 +88,7 @@ def contact_sheet(result, images: dict, path: str) -> None:
             if prev is not None and images[values].shape != images[prev].shape:  # a swept film size
                 dax.set_title(f"vs {first_vals[ci - 1]}: other size", fontsize=8)
             elif prev is not None:
-                d = np.abs(images[values][..., :3].astype(np.float64) - images[prev][..., :3])
+                d = np.abs(io.colour(images[values]).astype(np.float64) - io.colour(images[prev]))
                 im = dax.imshow(d.max(axis=-1) * 255, cmap="magma", vmin=0, vmax=8)
                 cb = fig.colorbar(im, ax=dax, fraction=0.046, pad=0.03)
                 cb.ax.tick_params(labelsize=7)

@@ -327,7 +327,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                                 "changed); " + state
                 images[combos[i]] = img
                 if ref_img is not None:
-                    d = np.abs(img[..., :3].astype(np.float64) - ref_img[..., :3])
+                    d = np.abs(io.colour(img).astype(np.float64) - io.colour(ref_img))
                     record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
                     record["max_abs_vs_reference"] = float(d.max())
                     state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
@@ -361,11 +361,13 @@ def _add_differences(result: SweepResult, images: dict, combos, out_dir: str) ->
             record["diff"] = f"image sizes differ ({images[values].shape[1]}x{images[values].shape[0]} " \
                              f"against {images[prev].shape[1]}x{images[prev].shape[0]})"
             continue
-        d = np.abs(images[values][..., :3].astype(np.float64) - images[prev][..., :3])
+        d = np.abs(io.colour(images[values]).astype(np.float64) - io.colour(images[prev]))
         record["max_abs_diff"] = float(d.max())
         record["mean_abs_diff"] = float(d.mean())
         record["pixels_over_1_255"] = int(np.sum(d.max(axis=-1) > 1 / 255))
         scaled = np.clip(d * 32.0, 0, 1)  # 1/255 -> 1/8 of full scale
+        if scaled.shape[2] == 1:  # a luminance film's difference: grey
+            scaled = np.repeat(scaled, 3, axis=2)
         io.write_png(os.path.join(out_dir, "diff_" + record["name"] + ".png"),
                      np.round(scaled * 255).astype(np.uint8), already_8bit=True)
 

@@ -83,10 +83,18 @@ def read_exr(path: str) -> np.ndarray:
     raise RcqError(f"image file {path!r} has no Y/RGB/RGBA channels")
 
 
+def colour(img) -> np.ndarray:
+    """The colour channels of a render: Y of a one- or two-channel image (Mitsuba's ``luminance`` and
+    ``luminance_alpha`` films, or Y and raycast's opacity AOV), else R, G, B (an ``rgba`` film's alpha, the
+    opacity AOV and further channels left out)."""
+    arr = np.asarray(img)
+    return arr[..., :1] if arr.shape[-1] < 3 else arr[..., :3]
+
+
 def srgb8(img, exposure: float = 0.0) -> np.ndarray:
     """Linear radiance -> 8-bit sRGB (clipped), as uint8 (H, W, 3)."""
     arr = _as_image(img)
-    arr = (arr[..., :1] if arr.shape[2] < 3 else arr[..., :3]) * (2.0**exposure)  # Y (and A): grey
+    arr = colour(arr) * (2.0**exposure)  # Y (and A): grey
     if arr.shape[2] == 1:
         arr = np.repeat(arr, 3, axis=2)
     arr = np.nan_to_num(np.clip(arr, 0.0, 1.0))
