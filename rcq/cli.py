@@ -241,6 +241,8 @@ def cmd_render(args) -> int:
     seconds = time.perf_counter() - t0
     h, w = img.shape[:2]
     if ext != ".exr":
+        if args.alpha:
+            img = _colour_and_opacity(scene, img)
         io.write_image(out, img, alpha=args.alpha)  # by extension: .png, .jpg
         print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}")
         return 0
@@ -255,6 +257,23 @@ def cmd_render(args) -> int:
     io.write_png(png, img)
     print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")
     return 0
+
+
+def _colour_and_opacity(scene, img):
+    """The render's colour (Y made grey) and, found by the film's channel name, raycast's opacity AOV: what
+    ``--alpha`` writes. An ``rgba`` film's own alpha (Mitsuba's: 1 wherever a ray was traced) is not the
+    volume's opacity; without the AOV the colour alone goes on, and the writer says what is missing."""
+    import numpy
+
+    from rcq.io import images as io
+
+    film = scene.sensors()[0].film().bitmap()
+    names = [film.struct_()[i].name for i in range(film.channel_count())]
+    colour = io.colour(img)
+    colour = numpy.repeat(colour, 3, axis=2) if colour.shape[2] == 1 else colour
+    if "opacity" not in names or len(names) != img.shape[2]:
+        return colour
+    return numpy.concatenate([colour, img[..., names.index("opacity"):names.index("opacity") + 1]], axis=2)
 
 
 def cmd_scene(args) -> int:

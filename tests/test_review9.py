@@ -112,3 +112,29 @@ def test_a_sweep_of_a_luminance_film_writes_its_tables_and_grey_differences(tmp_
     diff = mpimg.imread(out / "diff_f-2.png")
     assert diff.shape[:2] == (10, 10) and diff.ndim == 3 and np.all(diff[..., 0] == diff[..., 1])
     assert (out / "contact_sheet.png").stat().st_size > 1000
+
+
+def test_render_alpha_takes_the_volumes_opacity_not_an_rgba_films_alpha(tmp_path, capsys):
+    """``rcq render scene.xml -o x.png --alpha`` (README: "a PNG whose alpha channel is the volume's
+    opacity") on a scene whose film has ``pixel_format="rgba"``. Without the opacity AOV the PNG's alpha was
+    the film's own alpha, 255 in every pixel (Mitsuba's alpha is 1 wherever a ray was traced), silently an
+    opaque PNG, where an RGB film is refused ("needs the opacity AOV"); with ``--raycast opacity_aov=true``
+    (five channels: R, G, B, A, opacity) it was refused as having no AOV. Now the opacity is found by the
+    film's channel name: with the AOV the PNG is the RGB film's, bit for bit (alpha 0 to 125 here), without
+    it refused as for an RGB film, naming opacity_aov. A luminance film's PNG is grey with the same alpha."""
+    from PIL import Image
+
+    pngs = {}
+    for fmt in ("rgb", "rgba", "luminance"):
+        scene = _scene(tmp_path / fmt, film=f'<string name="pixel_format" value="{fmt}"/>', res=10)
+        out = tmp_path / f"{fmt}.png"
+        assert main(["render", str(scene), "-o", str(out), "--alpha", "--raycast", "opacity_aov=true", "-q"]) == 0
+        pngs[fmt] = np.array(Image.open(out))
+        capsys.readouterr()
+        assert main(["render", str(scene), "-o", str(tmp_path / f"{fmt}_no_aov.png"), "--alpha", "-q"]) == 2
+        assert "opacity_aov=true" in capsys.readouterr().err
+        assert not (tmp_path / f"{fmt}_no_aov.png").exists()
+    rgb, rgba, lum = pngs["rgb"], pngs["rgba"], pngs["luminance"]
+    assert rgb.shape == (10, 10, 4) and rgb[..., 3].min() < 10 and rgb[..., 3].max() > 64
+    assert np.array_equal(rgba, rgb)
+    assert np.array_equal(lum[..., 3], rgb[..., 3]) and np.array_equal(lum[..., 0], lum[..., 2])
