@@ -68,15 +68,23 @@ def _friendly(exc: BaseException) -> str:
     return _one_line(text) or type(exc).__name__
 
 
-def _interrupted(exc: BaseException) -> bool:
-    """Whether ``exc`` was caused by a KeyboardInterrupt (somewhere in its chain)."""
+def _interruption(exc: BaseException):
+    """The KeyboardInterrupt in ``exc``'s chain, or None (as :func:`rcq.errors.interruption`, without
+    importing rcq where its import is what failed)."""
     seen, visited = exc, set()
     while seen is not None and id(seen) not in visited:
         if isinstance(seen, KeyboardInterrupt):
-            return True
+            return seen
         visited.add(id(seen))
         seen = seen.__cause__ or seen.__context__
-    return False
+    return None
+
+
+def _say_interrupted(exc: BaseException) -> int:
+    """``rcq: interrupted``, with what was kept where the command says (:class:`rcq.errors.Interrupted`)."""
+    note = str(exc).strip()
+    print(f"rcq: interrupted{': ' + note if note else ''}", file=sys.stderr)
+    return 130
 
 
 def _scene_file(arg: str) -> str:
@@ -579,13 +587,11 @@ def main(argv=None) -> int:
         return args.func(args)
     except SystemExit:
         raise
-    except KeyboardInterrupt:
-        print("rcq: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        return _say_interrupted(exc)
     except Exception as exc:  # one clear line instead of a traceback
-        if _interrupted(exc):  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
-            print("rcq: interrupted", file=sys.stderr)
-            return 130
+        if _interruption(exc) is not None:  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
+            return _say_interrupted(_interruption(exc))
         print(f"rcq: error: {_friendly(exc)}", file=sys.stderr)
         if os.environ.get("RCQ_DEBUG"):
             raise

@@ -20,6 +20,22 @@ class BackendError(RcqError, RuntimeError):
     """No usable Dr.Jit backend (libLLVM, CUDA) for the requested variant."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C, with what was kept: the command line says ``rcq: interrupted: <message>``."""
+
+
+def interruption(exc: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt in ``exc``'s chain (Ctrl-C inside a render arrives wrapped in Dr.Jit's
+    RuntimeError), or None."""
+    seen, visited = exc, set()
+    while seen is not None and id(seen) not in visited:
+        if isinstance(seen, KeyboardInterrupt):
+            return seen
+        visited.add(id(seen))
+        seen = seen.__cause__ or seen.__context__
+    return None
+
+
 def read_json(path: str, what: str):
     """The JSON value in the file ``path``; a missing file or invalid JSON raises an
     :class:`OptionError` that starts with ``what`` (the parameter, e.g. ``"preset file"``)

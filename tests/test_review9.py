@@ -138,3 +138,41 @@ def test_render_alpha_takes_the_volumes_opacity_not_an_rgba_films_alpha(tmp_path
     assert rgb.shape == (10, 10, 4) and rgb[..., 3].min() < 10 and rgb[..., 3].max() > 64
     assert np.array_equal(rgba, rgb)
     assert np.array_equal(lum[..., 3], rgb[..., 3]) and np.array_equal(lum[..., 0], lum[..., 2])
+
+
+def test_an_interrupted_sweep_says_what_it_stored_and_the_rerun_keeps_it(tmp_path, capsys):
+    """A user starts ``rcq sweep demo -D res=160 --param f=0.5,1,...,64`` and presses Ctrl-C once the first
+    images are in. It said "rcq: interrupted" and nothing more, though the images done were stored and a rerun
+    keeps them. Now (exit 130, no traceback): "rcq: interrupted: N of 8 renders stored in DIR; the tables
+    and contact sheet are written once all are done: run the same command again to resume ...", N being
+    the records on disk; a rerun over those values says "done before, kept" for each of them."""
+    import re
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "sweep"
+    argv = ["sweep", "demo", "-D", "res=160", "--param", "f=0.5,1,2,4,8,16,32,64", "-o", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "rcq.cli", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not (out / "f-1.json").is_file() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    stdout, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    said = re.search(r"rcq: interrupted: (\d) of 8 renders stored in (.+); the tables and contact sheet are "
+                     r"written once all are done: run the same command again to resume", err)
+    assert said and said.group(2) == str(out), err
+    stored = {p.stem for p in out.glob("f-*.json")}
+    assert len(stored) == int(said.group(1)) and 2 <= len(stored) < 8, (stored, err)
+    assert not (out / "results.csv").exists()
+    capsys.readouterr()  # the rerun, over the values stored (the others would be rendered, as before)
+    done = ",".join(v for v in "0.5,1,2,4,8,16,32,64".split(",") if f"f-{v}" in stored)
+    assert main(argv[:4] + ["--param", f"f={done}", *argv[6:]]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    kept = {ln.split("] ", 1)[1].split(":", 1)[0] for ln in lines if "done before, kept" in ln}
+    assert kept == stored, (kept, stored)
+

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcq.analysis.provenance import differences, digest, render_key
-from rcq.errors import OptionError
+from rcq.errors import Interrupted, OptionError, interruption
 from rcq.io import images as io
 from rcq.io.scene import check_scene, load_scene_with, render, scene_defaults
 from rcq.options import BY_NAME
@@ -296,45 +296,53 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     specs = [spec(c, (old or {}).get("key")) for c, old in zip(configs, olds, strict=True)]
     images, records = {}, [None] * len(combos)
     ref_img = None
-    with distribute.executor(workers, scheduler) as ex:
-        if reference:
-            _, out = next(ex.run(render_combination, [spec(dict(reference))]))
-            ref_img = out["img"]
-            io.write_exr(os.path.join(out_dir, "reference.exr"), ref_img)
-            io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
-        t_start = time.perf_counter()
-        with bars.bar(len(combos), "sweep") as bar:
-            starting = lambda i: bar.set_postfix_str(config_name(configs[i]))  # noqa: E731
-            for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
-                config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
-                exr, rec_path = paths[i]
-                if "img" not in out:
-                    record = old
-                    img = io.read_exr(exr)
-                    state = "done before, kept"
-                else:
-                    img, first, warm = out["img"], out["first"], out["warm"]
-                    io.write_exr(exr, img)
-                    io.write_png(os.path.join(out_dir, name + ".png"), img)
-                    record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
-                              "key_digest": digest(key)}
-                    # The record last: an image counts as done only once its record holds its key.
-                    with io.atomic_path(rec_path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-                        json.dump(record, fh, indent=2)
-                    state = f"{warm:.3f} s (first {first:.3f} s)"
-                    if old is not None:
-                        state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} " \
-                                "changed); " + state
-                images[combos[i]] = img
-                if ref_img is not None:
-                    d = np.abs(io.colour(img).astype(np.float64) - io.colour(ref_img))
-                    record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
-                    record["max_abs_vs_reference"] = float(d.max())
-                    state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
-                elapsed = time.perf_counter() - t_start
-                bar.update(1)
-                progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
-                records[i] = record
+    try:
+        with distribute.executor(workers, scheduler) as ex:
+            if reference:
+                _, out = next(ex.run(render_combination, [spec(dict(reference))]))
+                ref_img = out["img"]
+                io.write_exr(os.path.join(out_dir, "reference.exr"), ref_img)
+                io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
+            t_start = time.perf_counter()
+            with bars.bar(len(combos), "sweep") as bar:
+                starting = lambda i: bar.set_postfix_str(config_name(configs[i]))  # noqa: E731
+                for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
+                    config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
+                    exr, rec_path = paths[i]
+                    if "img" not in out:
+                        record = records[i] = old
+                        img = io.read_exr(exr)
+                        state = "done before, kept"
+                    else:
+                        img, first, warm = out["img"], out["first"], out["warm"]
+                        io.write_exr(exr, img)
+                        io.write_png(os.path.join(out_dir, name + ".png"), img)
+                        record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
+                                  "key_digest": digest(key)}
+                        # The record last: an image counts as done only once its record holds its key.
+                        with io.atomic_path(rec_path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
+                            json.dump(record, fh, indent=2)
+                        records[i] = record
+                        state = f"{warm:.3f} s (first {first:.3f} s)"
+                        if old is not None:
+                            state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} " \
+                                    "changed); " + state
+                    images[combos[i]] = img
+                    if ref_img is not None:
+                        d = np.abs(io.colour(img).astype(np.float64) - io.colour(ref_img))
+                        record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
+                        record["max_abs_vs_reference"] = float(d.max())
+                        state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
+                    elapsed = time.perf_counter() - t_start
+                    bar.update(1)
+                    progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
+    except BaseException as exc:  # Ctrl-C: say what is stored (a rerun keeps it)
+        if interruption(exc) is None:
+            raise
+        done = sum(r is not None for r in records)
+        raise Interrupted(f"{done} of {len(combos)} renders stored in {out_dir}; the tables and contact sheet are "
+                          "written once all are done: run the same command again to resume (those stored are kept, "
+                          "the others rendered)") from exc
     result.records = records
     _add_differences(result, images, combos, out_dir)
     _write_tables(result, out_dir)
