@@ -176,3 +176,45 @@ def test_an_interrupted_sweep_says_what_it_stored_and_the_rerun_keeps_it(tmp_pat
     kept = {ln.split("] ", 1)[1].split(":", 1)[0] for ln in lines if "done before, kept" in ln}
     assert kept == stored, (kept, stored)
 
+
+def test_an_interrupted_fit_writes_the_tf_fitted_so_far_and_says_so(tmp_path, capsys, monkeypatch):
+    """``rcq fit demo target.exr --iterations 500``, stopped with Ctrl-C after a few minutes: nothing was
+    written (no tf.json, no fit.json), the iterations lost; "rcq: interrupted". (Measured with a real
+    SIGINT 8 s in, at 64^2: 161 iterations done, loss 0.151 -> 0.00022, all lost.) Now the iterations done
+    are kept: tf.json (the TF of the last step, which renders), tf.png, loss.png, after_0.png and fit.json
+    (``"interrupted": true``, ``"iterations"`` and the curves of that many) are written, and the message says
+    how far it got and where it is, exit 130. Here Ctrl-C arrives as it does inside a render: Dr.Jit's
+    RuntimeError whose cause is the KeyboardInterrupt, in the 5th iteration's render."""
+    import mitsuba as mi
+
+    from rcq.io.images import read_exr
+
+    assert main(["render", "demo", "-D", "res=16", "-o", str(tmp_path / "target.exr"), "-q"]) == 0
+    real, calls = mi.render, []
+
+    def render(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 5:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt as exc:
+                raise RuntimeError("drjit.custom(<mitsuba.python.util._RenderOp>): error while performing a "
+                                   "custom differentiable operation. (see above)") from exc
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(mi, "render", render)
+    out = tmp_path / "fit"
+    capsys.readouterr()
+    assert main(["fit", "demo", str(tmp_path / "target.exr"), "-D", "res=16", "-o", str(out),
+                 "--iterations", "500", "-q"]) == 130
+    err = capsys.readouterr().err
+    assert err.startswith(f"rcq: interrupted: after 4 of 500 iterations: the TF fitted so far is in {out}/tf.json"), err
+    fit = json.loads((out / "fit.json").read_text(encoding="utf-8"))
+    assert fit["interrupted"] and fit["iterations"] == 4 and len(fit["loss"]) == len(fit["psnr_db"]) == 4
+    assert fit["loss"][-1] < fit["loss"][0]
+    for name in ("tf.png", "loss.png", "after_0.png", "before_0.png", "target_0.png"):
+        assert (out / name).stat().st_size > 100, name
+    monkeypatch.setattr(mi, "render", real)
+    assert main(["render", "demo", "-D", "res=16", "--raycast", f"tf={out}/tf.json", "-o",
+                 str(tmp_path / "check.exr"), "-q"]) == 0
+    assert np.isfinite(read_exr(str(tmp_path / "check.exr"))).all()

@@ -35,7 +35,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.errors import OptionError, SceneError, read_json
+from rcq.errors import Interrupted, OptionError, SceneError, interruption, read_json
 
 #: What ``rcq fit --fit`` accepts, and the traversed key (suffix) each names.
 TF_PARTS = {"color": "tf_points_color", "alpha": "tf_points_alpha"}
@@ -54,6 +54,7 @@ class FitResult:
     values: dict = field(default_factory=dict)      # key -> fitted value as NumPy
     initial_images: list = field(default_factory=list)
     final_images: list = field(default_factory=list)
+    interrupted: bool = False                       # Ctrl-C stopped it after len(loss) iterations
 
     def seconds_per_iteration(self, skip: int = 1) -> float:
         """Median seconds per iteration, the first ``skip`` (kernel tracing) left out when there are more."""
@@ -332,40 +333,52 @@ def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, 
     ref = [mi.TensorXf(t) for t in targets]
     res = FitResult(keys=list(keys))
     n = len(sensors)
-    for it in range(iterations):
-        for k, shape in schedule.get(it, {}).items():
-            opt[k] = dr.resample(opt[k], shape=tuple(shape), filter="linear")  # a new shape resets Adam's state
-            params.update(opt)
-        t0 = time.perf_counter()
-        loss_sum, psnrs, imgs = 0.0, [], []
-        for i, s in enumerate(sensors):
-            img = mi.render(scene, params, sensor=s, spp=spp, seed=seed + it * n + i)
-            rgb = img[:, :, :3] if img.shape[2] != 3 else img
-            loss = dr.mean(dr.square(rgb - ref[i]), axis=None)
-            dr.backward(loss)
-            loss_sum += float(loss.array[0])
-            im = np.array(dr.detach(rgb), dtype=np.float32)
-            imgs.append(im)
-            psnrs.append(psnr(im, targets[i]))
-            if step == "view" or i == n - 1:
-                opt.step()
-                for k in keys:
-                    lo, hi = bounds.get(k, (None, None))
-                    opt[k] = _clamped(opt[k], lo, hi)
+    try:
+        for it in range(iterations):
+            for k, shape in schedule.get(it, {}).items():
+                opt[k] = dr.resample(opt[k], shape=tuple(shape), filter="linear")  # a new shape resets Adam's state
                 params.update(opt)
-        dr.eval()
-        res.seconds.append(time.perf_counter() - t0)
-        res.loss.append(loss_sum / n)
-        res.psnr_db.append(float(np.mean(psnrs)))
-        if it == 0:
-            res.initial_images = imgs
-        last = it == iterations - 1
-        if flip_every and (it % flip_every == 0 or last):
-            res.flip.append((it, float(np.mean([flip(a, b) for a, b in zip(imgs, targets, strict=True)]))))
-            if evaluate is not None:
-                res.extra.append((it, float(evaluate(params))))
-        if progress is not None:
-            progress(res.loss[-1])
+            t0 = time.perf_counter()
+            loss_sum, psnrs, imgs = 0.0, [], []
+            for i, s in enumerate(sensors):
+                img = mi.render(scene, params, sensor=s, spp=spp, seed=seed + it * n + i)
+                rgb = img[:, :, :3] if img.shape[2] != 3 else img
+                loss = dr.mean(dr.square(rgb - ref[i]), axis=None)
+                dr.backward(loss)
+                loss_sum += float(loss.array[0])
+                im = np.array(dr.detach(rgb), dtype=np.float32)
+                imgs.append(im)
+                psnrs.append(psnr(im, targets[i]))
+                if step == "view" or i == n - 1:
+                    opt.step()
+                    for k in keys:
+                        lo, hi = bounds.get(k, (None, None))
+                        opt[k] = _clamped(opt[k], lo, hi)
+                    params.update(opt)
+            dr.eval()
+            res.seconds.append(time.perf_counter() - t0)
+            res.loss.append(loss_sum / n)
+            res.psnr_db.append(float(np.mean(psnrs)))
+            if it == 0:
+                res.initial_images = imgs
+            last = it == iterations - 1
+            if flip_every and (it % flip_every == 0 or last):
+                res.flip.append((it, float(np.mean([flip(a, b) for a, b in zip(imgs, targets, strict=True)]))))
+                if evaluate is not None:
+                    res.extra.append((it, float(evaluate(params))))
+            if progress is not None:
+                progress(res.loss[-1])
+    except BaseException as exc:  # Ctrl-C: the iterations done are kept (none done: nothing to keep)
+        if interruption(exc) is None or not res.initial_images:
+            raise
+        done = min(len(res.loss), len(res.psnr_db))
+        del res.loss[done:], res.psnr_db[done:], res.seconds[done:]
+        res.interrupted = True
+        res.values = {k: np.array(params[k]) for k in keys}
+        res.final_images = render_views(scene, sensors, spp=spp, seed=seed + 7919, params=params)
+        err = Interrupted(f"after {done} of {iterations} iterations")
+        err.result = res  # what was fitted so far, for the caller to keep
+        raise err from exc
     res.values = {k: np.array(params[k]) for k in keys}
     res.final_images = render_views(scene, sensors, spp=spp, seed=seed + 7919, params=params)
     return res
@@ -400,9 +413,13 @@ def fit_tf(scene, targets, *, sensors=None, parts=("color", "alpha"), iterations
     if truth is not None:
         def evaluate(_params):
             return tf_error(scene.integrator().options.tf.points, truth, data)["color"]
-    res = fit_parameters(scene, targets, keys, sensors=sensors, iterations=iterations, lr=lr, spp=spp,
-                         bounds={k: (0.0, 1.0) for k in keys}, flip_every=flip_every, evaluate=evaluate,
-                         progress=progress)
+    try:
+        res = fit_parameters(scene, targets, keys, sensors=sensors, iterations=iterations, lr=lr, spp=spp,
+                             bounds={k: (0.0, 1.0) for k in keys}, flip_every=flip_every, evaluate=evaluate,
+                             progress=progress)
+    except Interrupted as err:  # Ctrl-C: the TF fitted so far goes with the result
+        err.points = np.array(scene.integrator().options.tf.points)
+        raise
     return res, np.array(scene.integrator().options.tf.points)
 
 
@@ -428,7 +445,8 @@ def write_outputs(res: FitResult, folder: str, *, tf_points: np.ndarray | None =
     out["json"] = os.path.join(folder, "fit.json")
     with open(out["json"], "w", encoding="utf-8") as fh:
         json.dump({"keys": res.keys, "loss": res.loss, "psnr_db": res.psnr_db, "flip": res.flip,
-                   "seconds": res.seconds, "extra": res.extra,
+                   "seconds": res.seconds, "extra": res.extra, "iterations": len(res.loss),
+                   "interrupted": res.interrupted,
                    "seconds_per_iteration": res.seconds_per_iteration()}, fh, indent=1)
     return out
 
@@ -528,8 +546,12 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
         start = (0.5, 0.05)
     elif start == "scene":
         start = None
-    res, fitted = fit_tf(scene, targets, sensors=sensors, parts=parts, iterations=iterations, lr=lr, spp=spp,
-                         start=start, flip_every=max(1, iterations // 10), progress=progress)
+    try:
+        res, fitted = fit_tf(scene, targets, sensors=sensors, parts=parts, iterations=iterations, lr=lr, spp=spp,
+                             start=start, flip_every=max(1, iterations // 10), progress=progress)
+        stopped = None
+    except Interrupted as err:  # Ctrl-C: write what was fitted so far, then say so
+        res, fitted, stopped = err.result, err.points, err
     start_pts = before.copy()
     if start is not None:
         if "color" in parts:
@@ -543,4 +565,7 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
     tf_plot({"start": start_pts, "fitted": fitted}, out["tf_plot"])
     out["result"] = res
     out["points"] = fitted
+    if stopped is not None:
+        raise Interrupted(f"{stopped}: the TF fitted so far is in {out['tf']} ({output}: tf.png, loss.png, "
+                          f"after_*.png, fit.json); loss {res.loss[0]:.3g} -> {res.loss[-1]:.3g}") from stopped
     return out
