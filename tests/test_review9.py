@@ -218,3 +218,31 @@ def test_an_interrupted_fit_writes_the_tf_fitted_so_far_and_says_so(tmp_path, ca
     assert main(["render", "demo", "-D", "res=16", "--raycast", f"tf={out}/tf.json", "-o",
                  str(tmp_path / "check.exr"), "-q"]) == 0
     assert np.isfinite(read_exr(str(tmp_path / "check.exr"))).all()
+
+
+def test_a_resumed_sweep_keeps_its_reference_and_records_what_it_was(tmp_path, capsys):
+    """``rcq sweep demo -D res=64 --param f=0.5,1 --reference f=64``, run again to resume (or after adding
+    a value). Every image whose key matched was kept, but the reference, the most expensive render of a
+    sweep (f = 64 at 64^2: 0.20 s warm against 0.01 s for f = 1; at 512^2, seconds), was rendered again on
+    every rerun, and nothing in results.json said what the reference was (the CSV's ``rmse_vs_reference``
+    against an unnamed image). Now the reference has its record (``reference.json``, its key) and is kept
+    like the images ("reference f-64: done before, kept"), re-rendered when its key changes (another
+    --reference: "defines, integrator options changed", demo's f being a default), and results.json holds
+    ``"reference": {"f": "64"}``; the errors on the kept reference are the same to the last digit."""
+    out = tmp_path / "sweep"
+    argv = ["sweep", "demo", "-D", "res=24", "--param", "f=0.5,1", "--reference", "f=64", "-o", str(out)]
+    assert main(argv) == 0
+    first = capsys.readouterr().out
+    assert "reference f-64:" in first and "done before" not in first
+    rows = _csv(out / "results.csv")
+    assert json.loads((out / "results.json").read_text(encoding="utf-8"))["reference"] == {"f": "64"}
+    stamp = (out / "reference.exr").stat().st_mtime_ns
+    assert main(argv) == 0
+    again = capsys.readouterr().out
+    assert "reference f-64: done before, kept" in again, again
+    assert (out / "reference.exr").stat().st_mtime_ns == stamp
+    assert [r["rmse_vs_reference"] for r in _csv(out / "results.csv")] == [r["rmse_vs_reference"] for r in rows]
+    assert main(argv[:-4] + ["--reference", "f=32", "-o", str(out)]) == 0
+    other = capsys.readouterr().out
+    assert "stored reference re-rendered: defines, integrator options changed" in other, other
+    assert json.loads((out / "results.json").read_text(encoding="utf-8"))["reference"] == {"f": "32"}

@@ -10,8 +10,10 @@ renders every combination and writes, into the output folder:
 * ``results.json`` and ``results.csv``: per combination the render time
   (first render, with compilation, and a second, warm one), and the maximum
   and mean absolute difference to the previous value of the first parameter;
-* with ``--reference name=value ...``: ``reference.exr`` and every record's
-  RMSE and maximum error against it;
+* with ``--reference name=value ...``: ``reference.exr`` (its record and key in
+  ``reference.json``: kept on a rerun while the key matches, as the images are;
+  its settings in ``results.json``) and every record's RMSE and maximum error
+  against it;
 * ``contact_sheet.png``: all images, one row per combination of the other
   parameters, one column per value of the first, differences beneath.
 
@@ -73,8 +75,11 @@ class SweepResult:
     records: list[dict] = field(default_factory=list)
     scene: str = ""
 
+    reference: dict | None = None  # the reference's settings (--reference), where every record's error is against it
+
     def to_json(self) -> dict:
-        return {"scene": self.scene, "params": [[n, v] for n, v in self.params], "records": self.records}
+        return {"scene": self.scene, "params": [[n, v] for n, v in self.params], "reference": self.reference,
+                "records": self.records}
 
 
 def config_name(config: dict) -> str:
@@ -199,7 +204,7 @@ def _sweep_outputs(out_dir: str) -> list[str]:
     difference image. Other files (the user's own images, notes, data) are not a sweep's and stay."""
     names = set(os.listdir(out_dir))
     out = {n for n in (MANIFEST, "results.json", "results.csv", "contact_sheet.png", "reference.exr",
-                       "reference.png") if n in names}
+                       "reference.png", "reference.json") if n in names}
     for n in names:
         if not n.endswith(".json") or n in out:
             continue
@@ -281,6 +286,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     combos = list(itertools.product(*(v for _, v in params)))
     result = SweepResult(params)
     result.scene = os.path.realpath(scene_path)
+    result.reference = dict(reference) if reference else None
     # A worker checks it reads the client's scene file (paths and digests travel, not volume data).
     sha = None if workers is None and not scheduler else file_digest(scene_path)
 
@@ -298,11 +304,25 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     ref_img = None
     try:
         with distribute.executor(workers, scheduler) as ex:
-            if reference:
-                _, out = next(ex.run(render_combination, [spec(dict(reference))]))
-                ref_img = out["img"]
-                io.write_exr(os.path.join(out_dir, "reference.exr"), ref_img)
-                io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
+            if reference:  # kept, as the images are, while its key matches (reference.json)
+                ref_exr, ref_rec = os.path.join(out_dir, "reference.exr"), os.path.join(out_dir, "reference.json")
+                old_ref = _stored(ref_exr, ref_rec)
+                _, out = next(ex.run(render_combination, [spec(dict(reference), (old_ref or {}).get("key"))]))
+                if "img" not in out:
+                    ref_img = io.read_exr(ref_exr)
+                    progress(f"reference {config_name(reference)}: done before, kept")
+                else:
+                    ref_img = out["img"]
+                    io.write_exr(ref_exr, ref_img)
+                    io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
+                    with io.atomic_path(ref_rec, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
+                        json.dump({"config": dict(reference), "name": "reference", "first_s": out["first"],
+                                   "seconds": out["warm"], "key": out["key"], "key_digest": digest(out["key"])},
+                                  fh, indent=2)
+                    changed = "" if old_ref is None else \
+                        f" (stored reference re-rendered: {', '.join(differences(old_ref.get('key'), out['key']))} " \
+                        "changed)"
+                    progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}")
             t_start = time.perf_counter()
             with bars.bar(len(combos), "sweep") as bar:
                 starting = lambda i: bar.set_postfix_str(config_name(configs[i]))  # noqa: E731
