@@ -294,8 +294,10 @@ def cmd_scene(args) -> int:
     rs.write(prep, args.output)
     vol = os.path.join(os.path.dirname(os.path.abspath(args.output)), "data",
                        os.path.splitext(os.path.basename(args.output))[0] + ".vol")
-    print(f"wrote {args.output} and {vol} ({prep.info['preset']}); render it with rcq render {args.output} "
-          f"-o out.png")
+    import shlex
+
+    print(f"wrote {args.output} and {vol} ({prep.info['preset']}); render it with rcq render "
+          f"{shlex.quote(args.output)} -o out.png")
     return 0
 
 

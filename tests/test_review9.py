@@ -246,3 +246,19 @@ def test_a_resumed_sweep_keeps_its_reference_and_records_what_it_was(tmp_path, c
     other = capsys.readouterr().out
     assert "stored reference re-rendered: defines, integrator options changed" in other, other
     assert json.loads((out / "results.json").read_text(encoding="utf-8"))["reference"] == {"f": "32"}
+
+
+def test_rcq_scene_says_a_command_that_runs_for_a_path_with_spaces(tmp_path, capsys):
+    """``rcq scene scan.npy -o "my scans/ct é.xml"`` ends with "render it with rcq render my scans/ct é.xml
+    -o out.png"; pasted into a shell, that command renders "my" with the stray arguments "scans/ct", "é.xml"
+    (refused). Now the path is quoted for the shell (``'my scans/ct é.xml'``), and the command as printed,
+    split as a shell splits it, renders the scene."""
+    import shlex
+
+    np.save(tmp_path / "scan.npy", np.pad(np.ones((4, 4, 4), np.float32), 2))
+    out = tmp_path / "my scans" / "ct é.xml"
+    assert main(["scene", str(tmp_path / "scan.npy"), "-o", str(out), "--res", "8"]) == 0
+    said = capsys.readouterr().out.strip()
+    command = shlex.split(said.split("render it with ", 1)[1])
+    assert command[:3] == ["rcq", "render", str(out)], command
+    assert main([*command[1:-1], str(tmp_path / "out.png"), "-q"]) == 0
