@@ -68,15 +68,23 @@ def _friendly(exc: BaseException) -> str:
     return _one_line(text) or type(exc).__name__
 
 
-def _interrupted(exc: BaseException) -> bool:
-    """Whether ``exc`` was caused by a KeyboardInterrupt (somewhere in its chain)."""
+def _interruption(exc: BaseException):
+    """The KeyboardInterrupt in ``exc``'s chain, or None (as :func:`rcq.errors.interruption`, without
+    importing rcq where its import is what failed)."""
     seen, visited = exc, set()
     while seen is not None and id(seen) not in visited:
         if isinstance(seen, KeyboardInterrupt):
-            return True
+            return seen
         visited.add(id(seen))
         seen = seen.__cause__ or seen.__context__
-    return False
+    return None
+
+
+def _say_interrupted(exc: BaseException) -> int:
+    """``rcq: interrupted``, with what was kept where the command says (:class:`rcq.errors.Interrupted`)."""
+    note = str(exc).strip()
+    print(f"rcq: interrupted{': ' + note if note else ''}", file=sys.stderr)
+    return 130
 
 
 def _scene_file(arg: str) -> str:
@@ -241,6 +249,8 @@ def cmd_render(args) -> int:
     seconds = time.perf_counter() - t0
     h, w = img.shape[:2]
     if ext != ".exr":
+        if args.alpha:
+            img = _colour_and_opacity(scene, img)
         io.write_image(out, img, alpha=args.alpha)  # by extension: .png, .jpg
         print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}")
         return 0
@@ -257,6 +267,23 @@ def cmd_render(args) -> int:
     return 0
 
 
+def _colour_and_opacity(scene, img):
+    """The render's colour (Y made grey) and, found by the film's channel name, raycast's opacity AOV: what
+    ``--alpha`` writes. An ``rgba`` film's own alpha (Mitsuba's: 1 wherever a ray was traced) is not the
+    volume's opacity; without the AOV the colour alone goes on, and the writer says what is missing."""
+    import numpy
+
+    from rcq.io import images as io
+
+    film = scene.sensors()[0].film().bitmap()
+    names = [film.struct_()[i].name for i in range(film.channel_count())]
+    colour = io.colour(img)
+    colour = numpy.repeat(colour, 3, axis=2) if colour.shape[2] == 1 else colour
+    if "opacity" not in names or len(names) != img.shape[2]:
+        return colour
+    return numpy.concatenate([colour, img[..., names.index("opacity"):names.index("opacity") + 1]], axis=2)
+
+
 def cmd_scene(args) -> int:
     from rcq import scan as rs
     from rcq.errors import OptionError
@@ -267,8 +294,10 @@ def cmd_scene(args) -> int:
     rs.write(prep, args.output)
     vol = os.path.join(os.path.dirname(os.path.abspath(args.output)), "data",
                        os.path.splitext(os.path.basename(args.output))[0] + ".vol")
-    print(f"wrote {args.output} and {vol} ({prep.info['preset']}); render it with rcq render {args.output} "
-          f"-o out.png")
+    import shlex
+
+    print(f"wrote {args.output} and {vol} ({prep.info['preset']}); render it with rcq render "
+          f"{shlex.quote(args.output)} -o out.png")
     return 0
 
 
@@ -560,13 +589,11 @@ def main(argv=None) -> int:
         return args.func(args)
     except SystemExit:
         raise
-    except KeyboardInterrupt:
-        print("rcq: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        return _say_interrupted(exc)
     except Exception as exc:  # one clear line instead of a traceback
-        if _interrupted(exc):  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
-            print("rcq: interrupted", file=sys.stderr)
-            return 130
+        if _interruption(exc) is not None:  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
+            return _say_interrupted(_interruption(exc))
         print(f"rcq: error: {_friendly(exc)}", file=sys.stderr)
         if os.environ.get("RCQ_DEBUG"):
             raise

@@ -10,8 +10,10 @@ renders every combination and writes, into the output folder:
 * ``results.json`` and ``results.csv``: per combination the render time
   (first render, with compilation, and a second, warm one), and the maximum
   and mean absolute difference to the previous value of the first parameter;
-* with ``--reference name=value ...``: ``reference.exr`` and every record's
-  RMSE and maximum error against it;
+* with ``--reference name=value ...``: ``reference.exr`` (its record and key in
+  ``reference.json``: kept on a rerun while the key matches, as the images are;
+  its settings in ``results.json``) and every record's RMSE and maximum error
+  against it;
 * ``contact_sheet.png``: all images, one row per combination of the other
   parameters, one column per value of the first, differences beneath.
 
@@ -40,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcq.analysis.provenance import differences, digest, render_key
-from rcq.errors import OptionError
+from rcq.errors import Interrupted, OptionError, interruption
 from rcq.io import images as io
 from rcq.io.scene import check_scene, load_scene_with, render, scene_defaults
 from rcq.options import BY_NAME
@@ -73,8 +75,11 @@ class SweepResult:
     records: list[dict] = field(default_factory=list)
     scene: str = ""
 
+    reference: dict | None = None  # the reference's settings (--reference), where every record's error is against it
+
     def to_json(self) -> dict:
-        return {"scene": self.scene, "params": [[n, v] for n, v in self.params], "records": self.records}
+        return {"scene": self.scene, "params": [[n, v] for n, v in self.params], "reference": self.reference,
+                "records": self.records}
 
 
 def config_name(config: dict) -> str:
@@ -199,7 +204,7 @@ def _sweep_outputs(out_dir: str) -> list[str]:
     difference image. Other files (the user's own images, notes, data) are not a sweep's and stay."""
     names = set(os.listdir(out_dir))
     out = {n for n in (MANIFEST, "results.json", "results.csv", "contact_sheet.png", "reference.exr",
-                       "reference.png") if n in names}
+                       "reference.png", "reference.json") if n in names}
     for n in names:
         if not n.endswith(".json") or n in out:
             continue
@@ -281,6 +286,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     combos = list(itertools.product(*(v for _, v in params)))
     result = SweepResult(params)
     result.scene = os.path.realpath(scene_path)
+    result.reference = dict(reference) if reference else None
     # A worker checks it reads the client's scene file (paths and digests travel, not volume data).
     sha = None if workers is None and not scheduler else file_digest(scene_path)
 
@@ -296,45 +302,67 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     specs = [spec(c, (old or {}).get("key")) for c, old in zip(configs, olds, strict=True)]
     images, records = {}, [None] * len(combos)
     ref_img = None
-    with distribute.executor(workers, scheduler) as ex:
-        if reference:
-            _, out = next(ex.run(render_combination, [spec(dict(reference))]))
-            ref_img = out["img"]
-            io.write_exr(os.path.join(out_dir, "reference.exr"), ref_img)
-            io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
-        t_start = time.perf_counter()
-        with bars.bar(len(combos), "sweep") as bar:
-            starting = lambda i: bar.set_postfix_str(config_name(configs[i]))  # noqa: E731
-            for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
-                config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
-                exr, rec_path = paths[i]
+    try:
+        with distribute.executor(workers, scheduler) as ex:
+            if reference:  # kept, as the images are, while its key matches (reference.json)
+                ref_exr, ref_rec = os.path.join(out_dir, "reference.exr"), os.path.join(out_dir, "reference.json")
+                old_ref = _stored(ref_exr, ref_rec)
+                _, out = next(ex.run(render_combination, [spec(dict(reference), (old_ref or {}).get("key"))]))
                 if "img" not in out:
-                    record = old
-                    img = io.read_exr(exr)
-                    state = "done before, kept"
+                    ref_img = io.read_exr(ref_exr)
+                    progress(f"reference {config_name(reference)}: done before, kept")
                 else:
-                    img, first, warm = out["img"], out["first"], out["warm"]
-                    io.write_exr(exr, img)
-                    io.write_png(os.path.join(out_dir, name + ".png"), img)
-                    record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
-                              "key_digest": digest(key)}
-                    # The record last: an image counts as done only once its record holds its key.
-                    with io.atomic_path(rec_path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-                        json.dump(record, fh, indent=2)
-                    state = f"{warm:.3f} s (first {first:.3f} s)"
-                    if old is not None:
-                        state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} " \
-                                "changed); " + state
-                images[combos[i]] = img
-                if ref_img is not None:
-                    d = np.abs(img[..., :3].astype(np.float64) - ref_img[..., :3])
-                    record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
-                    record["max_abs_vs_reference"] = float(d.max())
-                    state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
-                elapsed = time.perf_counter() - t_start
-                bar.update(1)
-                progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
-                records[i] = record
+                    ref_img = out["img"]
+                    io.write_exr(ref_exr, ref_img)
+                    io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
+                    with io.atomic_path(ref_rec, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
+                        json.dump({"config": dict(reference), "name": "reference", "first_s": out["first"],
+                                   "seconds": out["warm"], "key": out["key"], "key_digest": digest(out["key"])},
+                                  fh, indent=2)
+                    changed = "" if old_ref is None else \
+                        f" (stored reference re-rendered: {', '.join(differences(old_ref.get('key'), out['key']))} " \
+                        "changed)"
+                    progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}")
+            t_start = time.perf_counter()
+            with bars.bar(len(combos), "sweep") as bar:
+                starting = lambda i: bar.set_postfix_str(config_name(configs[i]))  # noqa: E731
+                for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
+                    config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
+                    exr, rec_path = paths[i]
+                    if "img" not in out:
+                        record = records[i] = old
+                        img = io.read_exr(exr)
+                        state = "done before, kept"
+                    else:
+                        img, first, warm = out["img"], out["first"], out["warm"]
+                        io.write_exr(exr, img)
+                        io.write_png(os.path.join(out_dir, name + ".png"), img)
+                        record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
+                                  "key_digest": digest(key)}
+                        # The record last: an image counts as done only once its record holds its key.
+                        with io.atomic_path(rec_path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
+                            json.dump(record, fh, indent=2)
+                        records[i] = record
+                        state = f"{warm:.3f} s (first {first:.3f} s)"
+                        if old is not None:
+                            state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} " \
+                                    "changed); " + state
+                    images[combos[i]] = img
+                    if ref_img is not None:
+                        d = np.abs(io.colour(img).astype(np.float64) - io.colour(ref_img))
+                        record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
+                        record["max_abs_vs_reference"] = float(d.max())
+                        state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
+                    elapsed = time.perf_counter() - t_start
+                    bar.update(1)
+                    progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
+    except BaseException as exc:  # Ctrl-C: say what is stored (a rerun keeps it)
+        if interruption(exc) is None:
+            raise
+        done = sum(r is not None for r in records)
+        raise Interrupted(f"{done} of {len(combos)} renders stored in {out_dir}; the tables and contact sheet are "
+                          "written once all are done: run the same command again to resume (those stored are kept, "
+                          "the others rendered)") from exc
     result.records = records
     _add_differences(result, images, combos, out_dir)
     _write_tables(result, out_dir)
@@ -361,11 +389,13 @@ def _add_differences(result: SweepResult, images: dict, combos, out_dir: str) ->
             record["diff"] = f"image sizes differ ({images[values].shape[1]}x{images[values].shape[0]} " \
                              f"against {images[prev].shape[1]}x{images[prev].shape[0]})"
             continue
-        d = np.abs(images[values][..., :3].astype(np.float64) - images[prev][..., :3])
+        d = np.abs(io.colour(images[values]).astype(np.float64) - io.colour(images[prev]))
         record["max_abs_diff"] = float(d.max())
         record["mean_abs_diff"] = float(d.mean())
         record["pixels_over_1_255"] = int(np.sum(d.max(axis=-1) > 1 / 255))
         scaled = np.clip(d * 32.0, 0, 1)  # 1/255 -> 1/8 of full scale
+        if scaled.shape[2] == 1:  # a luminance film's difference: grey
+            scaled = np.repeat(scaled, 3, axis=2)
         io.write_png(os.path.join(out_dir, "diff_" + record["name"] + ".png"),
                      np.round(scaled * 255).astype(np.uint8), already_8bit=True)
 

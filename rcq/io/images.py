@@ -83,10 +83,18 @@ def read_exr(path: str) -> np.ndarray:
     raise RcqError(f"image file {path!r} has no Y/RGB/RGBA channels")
 
 
+def colour(img) -> np.ndarray:
+    """The colour channels of a render: Y of a one- or two-channel image (Mitsuba's ``luminance`` and
+    ``luminance_alpha`` films, or Y and raycast's opacity AOV), else R, G, B (an ``rgba`` film's alpha, the
+    opacity AOV and further channels left out)."""
+    arr = np.asarray(img)
+    return arr[..., :1] if arr.shape[-1] < 3 else arr[..., :3]
+
+
 def srgb8(img, exposure: float = 0.0) -> np.ndarray:
     """Linear radiance -> 8-bit sRGB (clipped), as uint8 (H, W, 3)."""
     arr = _as_image(img)
-    arr = (arr[..., :1] if arr.shape[2] < 3 else arr[..., :3]) * (2.0**exposure)  # Y (and A): grey
+    arr = colour(arr) * (2.0**exposure)  # Y (and A): grey
     if arr.shape[2] == 1:
         arr = np.repeat(arr, 3, axis=2)
     arr = np.nan_to_num(np.clip(arr, 0.0, 1.0))
@@ -126,7 +134,9 @@ def write_image(path: str, img, *, alpha: bool = False, exposure: float = 0.0) -
     rgb = arr[..., :1] if arr.shape[2] < 3 else arr[..., :3]
     if alpha:
         if arr.shape[2] != 4:
-            raise RcqError("an alpha channel needs the opacity AOV (a fourth channel) in the image")
+            raise RcqError("an alpha channel needs the opacity AOV (a fourth channel) in the image: set raycast's "
+                           "opacity_aov=true (--raycast opacity_aov=true); a film's own alpha (pixel_format rgba) "
+                           "is 1 wherever a ray was traced, not the volume's opacity")
         a = np.clip(arr[..., 3:4], 0.0, 1.0)
         rgb = np.where(a > 0, rgb / np.maximum(a, 1e-12), 0.0)
         out = np.concatenate([srgb8(rgb, exposure), np.round(a * 255.0).astype(np.uint8)], axis=2)
