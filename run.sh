@@ -99,8 +99,9 @@ case "${1:-}" in
         .venv-test/bin/ruff check rcq plugins scenes tests benchmarks
         # pytest's own script, not `python -m pytest` (which puts the checkout on
         # sys.path): with --import-mode=importlib (pyproject.toml) the installed
-        # wheel is what is tested.
-        .venv-test/bin/pytest "${@:2}"
+        # wheel is what is tested. In RCQ_TEST_WORKERS processes (pytest-xdist; 2 by default,
+        # 0 for one process): most tests wait on Dr.Jit compiling a kernel on one thread.
+        .venv-test/bin/pytest -n "${RCQ_TEST_WORKERS:-2}" "${@:2}"
         ;;
     setup)
         setup

@@ -27,7 +27,7 @@ import numpy as np
 from rcq.errors import OptionError
 from rcq.march.exact import optical_depth_exact, optical_depth_exact_between
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
-from rcq.volume.grid import find_grids, volume_shapes
+from rcq.volume.grid import check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
 
 if mi.variant() is None:
     raise ImportError("rcq's plugins derive from the variant's classes: set a variant first, "
@@ -59,6 +59,7 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
             raise OptionError(f"rcq_exact: takes no options (got {', '.join(map(repr, given))})")
         self._grids = None
         self._key = None
+        self._scene = None  # the scene warned about shapes not drawn
         self._box = True
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
@@ -68,6 +69,10 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         if self._grids is None or key != self._key:
             self._key = key
             grids = find_grids(scene)
+            check_unseen_media(scene, grids)
+            if id(scene) != self._scene:
+                self._scene = id(scene)
+                warn_undrawn_shapes(scene, "rcq_exact")
             for g in grids:
                 if g.wrap != "clamp" or g.filter != "trilinear":
                     raise OptionError(f"rcq_exact integrates a clamped trilinear gridvolume; this one's wrap_mode "

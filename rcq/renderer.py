@@ -52,7 +52,7 @@ from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier, voxel_values
-from rcq.volume.grid import Grid, find_grids, volume_shapes
+from rcq.volume.grid import Grid, check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
 from rcq.volume.lookup import PAD, DataLookup, fold_padding
 from rcq.volume.preintegrate import make_table
 
@@ -82,22 +82,6 @@ def _to_spectrum(color):
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
         return mi.Spectrum(mi.luminance(color))
     return mi.Spectrum(color)
-
-
-def _check_unseen_media(scene, grids) -> None:
-    """SceneError for a medium that volpath marches and raycast would not see: a sensor's medium or a
-    shape's exterior that is no shape's interior (the air a camera sits in). raycast reads media inside
-    shapes (:func:`rcq.volume.grid.volume_shapes`)."""
-    ours = {g.medium.ptr for g in grids}
-    where = [(f"the medium of sensor {s.id() or i!r}", s.get_medium()) for i, s in enumerate(scene.sensors())]
-    where += [(f"the exterior of shape {sh.id() or sh.class_name()!r}", sh.exterior_medium())
-              for sh in scene.shapes() if sh.is_medium_transition()]
-    for what, med in where:
-        if med is not None and med.ptr not in ours:
-            raise SceneError(
-                f"the medium {med.id() or med.class_name()!r}, {what}, is no shape's interior: volpath attenuates "
-                "rays in it, raycast reads only media inside shapes (a shape's interior, which a sensor's medium "
-                "or an exterior may name); put it inside a shape or remove the reference")
 
 
 #: ``camera_medium`` not given: the medium of the sensor being rendered (:attr:`VolumeRenderer.sensor`)
@@ -376,7 +360,7 @@ class VolumeRenderer:
                     cache.clear()
             self._gradient_skip.clear()
             grids = find_grids(scene, self.options.data_format, previous)
-            _check_unseen_media(scene, grids)
+            check_unseen_media(scene, grids)
             self._check_volume_tf(grids)
             self._volume_caches = [self.caches] + [{name: Cache() for name in CACHES} for _ in grids[1:]]
             self._grid, self._grids = grids[0], grids
@@ -389,6 +373,8 @@ class VolumeRenderer:
                               and shape_is_grid_box(grids[0].shape, grids[0].to_world))
             for g in grids:
                 self._warn_about(scene, g)
+            if previous is None:  # a scene new to this renderer (not new data in the same one)
+                warn_undrawn_shapes(scene, "raycast", stacklevel=4)
         for g in self._grids:
             if g.data_format != self.options.data_format:
                 g.store(self.options.data_format)

@@ -233,3 +233,49 @@ def test_a_medium_that_is_no_shapes_interior_is_refused_by_name(where):
     inside["cube"]["interior"] = {"type": "ref", "id": "fog"}
     inside["sensor"]["medium"] = {"type": "ref", "id": "fog"}
     assert np.isfinite(np.array(mi.render(mi.load_dict(inside)))).all()
+
+
+def _with_floor(integrator: str):
+    """The blob's cube and, as volpath scenes have them, a floor (a diffuse rectangle) and an area light."""
+    d = grid_scene(_blob(), env=[1.0, 1.0, 1.0])
+    d["integrator"] = {"type": integrator}
+    T = mi.ScalarTransform4f
+    d["floor"] = {"type": "rectangle", "to_world": T().translate([0, -1.5, 0]).rotate([1, 0, 0], -90).scale(3)}
+    d["lamp"] = {"type": "rectangle", "to_world": T().translate([0, 3, 0]).rotate([1, 0, 0], 90),
+                 "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 4.0}}}
+    return mi.load_dict(d)
+
+
+@pytest.mark.parametrize("integrator", ["raycast", "rcq_exact"])
+def test_shapes_that_are_not_drawn_are_named_in_one_warning(integrator):
+    """A volpath scene with a floor and an area light besides the volume: raycast rendered the volume over
+    the environment without a word (the floor and the lamp's rectangle, which volpath draws, are absent; an
+    area light in view measured an image mean of 1.15 in volpath against raycast's 0.95). Now one UserWarning per scene names the shapes not drawn
+    (the lamp as an area light); a second render of the same scene says nothing more, and a scene of
+    media alone warns of nothing."""
+    import warnings
+
+    scene = _with_floor(integrator)
+    with pytest.warns(UserWarning, match=r"draws media only: 2 other shapes 'floor' \(Rectangle\), "
+                                         r"'lamp' \(Rectangle, an area light\) are not drawn") as seen:
+        mi.render(scene, spp=1)
+    assert sum("draws media only" in str(w.message) for w in seen) == 1
+    with warnings.catch_warnings(record=True) as again:
+        warnings.simplefilter("always")
+        mi.render(scene, spp=1)
+        d = grid_scene(_blob(), env=[1.0, 1.0, 1.0])
+        d["integrator"] = {"type": integrator}
+        mi.render(mi.load_dict(d), spp=1)
+    assert not [w for w in again if "draws media only" in str(w.message)]
+
+
+def test_rcq_exact_refuses_a_medium_that_is_no_shapes_interior():
+    """rcq_exact, the exact absorption reference, ignored the air a camera sits in as raycast did (review 8
+    refused it in raycast only): its 'exact' image was the airless one (mean 0.97 against volpath's 0.03).
+    Now it refuses it by the same check, naming the medium."""
+    d = grid_scene(_blob(), env=[1.0, 1.0, 1.0])
+    d["integrator"] = {"type": "rcq_exact"}
+    d["air"] = {"type": "homogeneous", "sigma_t": 0.3, "albedo": 0.0}
+    d["sensor"]["medium"] = {"type": "ref", "id": "air"}
+    said = _refusal(lambda: mi.render(mi.load_dict(d)))
+    assert said.startswith("SceneError: ") and "'air'" in said and "sensor" in said, said

@@ -164,6 +164,47 @@ def volume_shapes(scene) -> list:
     return out
 
 
+def check_unseen_media(scene, grids) -> None:
+    """SceneError for a medium that volpath marches and rcq's integrators would not see: a sensor's medium
+    or a shape's exterior that is no shape's interior (the air a camera sits in). They read media inside
+    shapes (:func:`volume_shapes`)."""
+    ours = {g.medium.ptr for g in grids}
+    where = [(f"the medium of sensor {s.id() or i!r}", s.get_medium()) for i, s in enumerate(scene.sensors())]
+    where += [(f"the exterior of shape {sh.id() or sh.class_name()!r}", sh.exterior_medium())
+              for sh in scene.shapes() if sh.is_medium_transition()]
+    for what, med in where:
+        if med is not None and med.ptr not in ours:
+            raise SceneError(
+                f"the medium {med.id() or med.class_name()!r}, {what}, is no shape's interior: volpath attenuates "
+                "rays in it, rcq reads only media inside shapes (a shape's interior, which a sensor's medium "
+                "or an exterior may name); put it inside a shape or remove the reference")
+
+
+def undrawn_shapes(scene) -> list[str]:
+    """The scene's shapes that rcq's integrators do not draw (volpath does): those that are no medium's
+    boundary (a floor, a mesh, an area light's emitting shape), as ``'id' (class, an area light)``."""
+    out = []
+    for sh in scene.shapes():
+        if sh.is_medium_transition():
+            continue
+        light = ", an area light" if sh.emitter() is not None else ""
+        out.append(f"{sh.id() or '(no id)'!r} ({sh.class_name()}{light})")
+    return sorted(out)
+
+
+def warn_undrawn_shapes(scene, integrator: str, stacklevel: int = 3) -> None:
+    """One UserWarning naming the shapes :func:`undrawn_shapes` finds, if any."""
+    import warnings
+
+    names = undrawn_shapes(scene)
+    if names:
+        shown = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
+        many = len(names) > 1
+        warnings.warn(f"{integrator} draws media only: {len(names)} other shape{'s' if many else ''} {shown} "
+                      f"{'are' if many else 'is'} not drawn and do{'' if many else 'es'} not block the volume "
+                      "(volpath draws them); the environment is seen through", stacklevel=stacklevel)
+
+
 def _check_null_bsdfs(shapes) -> None:
     """Every medium's shape has a ``null`` BSDF: volpath renders any other BSDF as a surface there (a
     ``dielectric`` refracts and reflects, a ``diffuse`` one, Mitsuba's default for a shape without
