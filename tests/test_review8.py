@@ -250,9 +250,9 @@ def _with_floor(integrator: str):
 def test_shapes_that_are_not_drawn_are_named_in_one_warning(integrator):
     """A volpath scene with a floor and an area light besides the volume: raycast rendered the volume over
     the environment without a word (the floor and the lamp's rectangle, which volpath draws, are absent; an
-    area light in view measured an image mean of 1.15 in volpath against raycast's 0.95). Now one UserWarning per scene names the shapes not drawn
-    (the lamp as an area light); a second render of the same scene says nothing more, and a scene of
-    media alone warns of nothing."""
+    area light in view measured an image mean of 1.15 in volpath against raycast's 0.95). Now one
+    UserWarning per scene names the shapes not drawn (the lamp as an area light); a second render of the
+    same scene says nothing more, and a scene of media alone warns of nothing."""
     import warnings
 
     scene = _with_floor(integrator)
