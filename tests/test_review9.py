@@ -262,3 +262,38 @@ def test_rcq_scene_says_a_command_that_runs_for_a_path_with_spaces(tmp_path, cap
     command = shlex.split(said.split("render it with ", 1)[1])
     assert command[:3] == ["rcq", "render", str(out)], command
     assert main([*command[1:-1], str(tmp_path / "out.png"), "-q"]) == 0
+
+
+def test_compares_image_size_keeps_the_films_crop_window_in_place(tmp_path):
+    """``rcq compare`` (its --res 48 by default) on a 64x48 film with a crop window at (16, 12), 32x24:
+    the film was made 48x48 and the crop kept, so Mitsuba refused the scene ('Invalid crop window
+    specification: crop_offset(16, 12) + crop_size(32, 24) > size(48, 48)'); at --res 16 the same. Now the
+    window is scaled with the film: x 16 * 16 // 64 = 4, width round(32 * 16 / 64) = 8; y 12 * 16 // 48 = 4,
+    height round(24 * 16 / 48) = 8: the same quarter of the view. A window that would round to nothing
+    keeps one pixel, inside the film."""
+    from rcq.io.scene import load_scene_with
+
+    def scene(crop: str) -> str:
+        path = tmp_path / f"crop{len(crop)}.xml"
+        path.write_text(f"""<scene version="3.0.0">
+    <integrator type="raycast"/>
+    <sensor type="perspective">
+        <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="48"/>{crop}</film>
+    </sensor>
+    <emitter type="constant"/>
+    <shape type="cube"><bsdf type="null"/>
+        <medium type="homogeneous" name="interior">
+            <float name="sigma_t" value="0.5"/><float name="albedo" value="0"/>
+        </medium>
+    </shape>
+</scene>""")
+        return str(path)
+
+    crop = ('<integer name="crop_offset_x" value="16"/><integer name="crop_width" value="32"/>'
+            '<integer name="crop_offset_y" value="12"/><integer name="crop_height" value="24"/>')
+    film = load_scene_with(scene(crop), size=16).sensors()[0].film()
+    assert list(film.crop_offset()) == [4, 4] and list(film.crop_size()) == [8, 8] and list(film.size()) == [16, 16]
+    corner = '<integer name="crop_offset_x" value="63"/><integer name="crop_width" value="1"/>'
+    film = load_scene_with(scene(corner), size=16).sensors()[0].film()
+    assert list(film.crop_offset()) == [15, 0] and list(film.crop_size()) == [1, 16]

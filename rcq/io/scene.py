@@ -211,11 +211,26 @@ def _resized(path: str, size: int) -> str:
     film = next((f for sensor in root.iter("sensor") for f in sensor.iter("film")), None)
     if film is None:
         raise SceneError(f"scene {os.path.basename(path)!r} has no <film> in a <sensor> to set the image size of")
-    for key in ("width", "height"):
-        el = next((i for i in film.iter("integer") if i.get("name") == key), None)
+    ints = {i.get("name"): i for i in film.iter("integer")}
+    # a crop window (Mitsuba's crop_offset_x/y, crop_width/height) keeps its place in the image: scaled
+    # with the film, at least one pixel, inside it (else Mitsuba refuses a window that no longer fits)
+    crop = {}
+    for axis, full, offset, extent in (("x", "width", "crop_offset_x", "crop_width"),
+                                       ("y", "height", "crop_offset_y", "crop_height")):
+        try:
+            n = int(ints[full].get("value")) if full in ints else 768 if axis == "x" else 576  # Mitsuba's defaults
+            o = int(ints[offset].get("value")) if offset in ints else 0
+            w = int(ints[extent].get("value")) if extent in ints else n - o
+        except ValueError:  # a $name: left as it is
+            continue
+        if offset in ints or extent in ints:
+            o2 = min(size - 1, o * size // n)
+            crop[offset], crop[extent] = o2, max(1, min(size - o2, round(w * size / n)))
+    for key, value in (("width", size), ("height", size), *crop.items()):
+        el = ints.get(key)
         if el is None:
             el = ET.SubElement(film, "integer", {"name": key})
-        el.set("value", str(size))
+        el.set("value", str(value))
     return ET.tostring(root, encoding="unicode")
 
 
