@@ -113,7 +113,7 @@ def test_rerun_of_a_distributed_sweep_keeps_everything(tmp_path, serial, cluster
     _assert_same_as_serial(out, serial)
     lines.clear()
     run_sweep(scene_path("iso.xml"), PARAMS, str(out), progress=lines.append, **KW)  # serially
-    assert sum("done before, kept" in ln for ln in lines) == N
+    assert sum("done before, kept" in ln for ln in lines) == N + 1  # the N images and the reference
 
 
 def test_workers_keep_their_scenes(tmp_path, cluster):
@@ -142,7 +142,7 @@ def test_a_worker_killed_mid_sweep_loses_nothing(tmp_path, serial, cluster):
     killed = []
 
     def kill_a_busy_worker(line):
-        if killed:
+        if killed or line.startswith("reference "):  # the reference's line comes before the sweep's tasks
             return
         client = get_client()  # the sweep's own
         busy = [w for w, tasks in client.processing().items() if tasks]
