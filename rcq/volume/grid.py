@@ -202,7 +202,8 @@ def warn_undrawn_shapes(scene, integrator: str, stacklevel: int = 3) -> None:
         many = len(names) > 1
         warnings.warn(f"{integrator} draws media only: {len(names)} other shape{'s' if many else ''} {shown} "
                       f"{'are' if many else 'is'} not drawn and do{'' if many else 'es'} not block the volume "
-                      "(volpath draws them); the environment is seen through", stacklevel=stacklevel)
+                      f"(volpath draws {'them' if many else 'it'}); the environment is seen through",
+                      stacklevel=stacklevel)
 
 
 def _check_null_bsdfs(shapes) -> None:
