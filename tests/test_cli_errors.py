@@ -94,5 +94,10 @@ def test_readme_interrupt_row(tmp_path):
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
     lines = err.strip().splitlines()
-    assert lines == [begins], err
+    assert len(lines) == 1 and lines[0].startswith(begins), err
+    # what is kept, and where: the sections finished before the interrupt (here none or a few)
+    kept = re.fullmatch(r"rcq: interrupted: (\d) of (\d+) sections stored in (.+); the page is written once all "
+                        r"are done: run the same command again to resume \(those stored are kept\)", lines[0])
+    assert kept and kept.group(3) == str(tmp_path / "dir" / ".sections"), lines[0]
+    assert int(kept.group(1)) == len(list((tmp_path / "dir" / ".sections").glob("*.json"))), lines[0]
     assert not re.search("Traceback", err)

@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from rcq import scenes
-from rcq.errors import OptionError, SceneError
+from rcq.errors import Interrupted, OptionError, SceneError, interruption
 from rcq.io import images as io
 from rcq.io.scene import load_scene, render
 
@@ -471,7 +471,6 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     as Dask tasks (:mod:`rcq.analysis.distribute`), each written here as it
     finishes."""
     from rcq.analysis import distribute
-    from rcq.analysis import progress as bars
     from rcq.analysis.provenance import differences
 
     distribute.check_flags(workers, scheduler)
@@ -511,6 +510,29 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
         # Reported once its checkpoint is on disk: a section announced done is never redone.
         progress(f"[{k}/{len(SECTIONS)}] {section['title']} ({took:.0f} s){redo}")
 
+    try:
+        _run_sections(study, pending, store, quick, workers, scheduler, out_dir)
+    except BaseException as exc:  # Ctrl-C: say what is stored (a rerun keeps it)
+        if interruption(exc) is None:
+            raise
+        raise Interrupted(f"{len(done)} of {len(SECTIONS)} sections stored in {ckpt_dir}; the page is written once "
+                          "all are done: run the same command again to resume (those stored are kept)") from exc
+    # Sections and claims in the order of SECTIONS, whichever finished first.
+    study.results["sections"], study.results["claims"] = {}, []
+    for name in SECTIONS:
+        section, claims, seconds[name] = done[name]
+        study.results["sections"][name] = section
+        study.results["claims"].extend(claims)
+    study.results["section_seconds"] = seconds
+    study.write()
+    return study.results
+
+
+def _run_sections(study, pending, store, quick, workers, scheduler, out_dir) -> None:
+    """The sections ``pending()`` yields, run here or as Dask tasks, each stored as it finishes."""
+    from rcq.analysis import distribute
+    from rcq.analysis import progress as bars
+
     if workers is None and not scheduler:
         for k, name, ckpt, key, redo in pending():
             n_claims = len(study.results["claims"])
@@ -526,12 +548,3 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
                 _write_files(out_dir, out["files"])
                 store(*todo[i], out["section"], out["claims"], out["seconds"])
                 bar.update(1)
-    # Sections and claims in the order of SECTIONS, whichever finished first.
-    study.results["sections"], study.results["claims"] = {}, []
-    for name in SECTIONS:
-        section, claims, seconds[name] = done[name]
-        study.results["sections"][name] = section
-        study.results["claims"].extend(claims)
-    study.results["section_seconds"] = seconds
-    study.write()
-    return study.results
