@@ -124,6 +124,12 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         base = mi.ad.integrators.common.ADIntegrator
         sampler, spp = base.prepare(self, sensor, seed, spp, self.aov_names())
         ray, weight, pos = base.sample_rays(self, scene, sensor, sampler)
+        n = dr.width(pos)
+        if dr.width(ray) != n:
+            # a sensor whose rays do not depend on the sample (a radiancemeter: one fixed ray) gives them
+            # width 1; the adjoint radiance and the march are made at the ray's width and must meet every
+            # sample's splat (else Dr.Jit's "invalid gradient size (expected=1, actual=spp)")
+            ray = dr.select(dr.full(mi.Bool, True, n), ray, ray)
         return sensor.film(), sampler, spp, ray, weight, pos
 
     def _splat(self, film, spp, pos, ray, L, weight, aovs):
