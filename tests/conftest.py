@@ -49,6 +49,19 @@ def _llvm_variant():
 
 
 @pytest.fixture
+def one_thread():
+    """Dr.Jit's CPU kernels on one thread for the test: with several, a scatter-add (a data gradient into
+    the grid) sums each voxel's terms in the order the threads reach them, which a loaded machine changes
+    (1 ulp: 1.2e-7 between two equal gradients, seed 2327323893 beside two busy cores); a bit-for-bit
+    comparison of two such sums needs the one order. (A scene that loads an EXR needs 2 threads to load:
+    rcq.io.scene._loading_threads.)"""
+    n = dr.thread_count()
+    dr.set_thread_count(1)
+    yield
+    dr.set_thread_count(n)
+
+
+@pytest.fixture
 def rng(request):
     """A fresh random generator per test; the seed is printed on failure.
 

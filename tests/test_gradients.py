@@ -587,7 +587,7 @@ def test_the_explicit_fold_equals_the_padding_gathers_adjoint(rng, case):
     {"tf": "linear", "tf_points": PTS, "termination": 0.3, "samples_per_voxel": 3.0},
     {"tf": "linear", "tf_points": PTS, "samples_per_voxel": 0.7, "jitter": True},
 ])
-def test_the_forward_plans_primal_gives_the_same_gradient(rng, integrator):
+def test_the_forward_plans_primal_gives_the_same_gradient(rng, integrator, one_thread):
     """The data gradient in TF mode with the primal marched by the forward's own plan (bricked lookup, read
     ahead: VolumeRenderer.forward_primal) or by the gradient plan: the primal's compensated state is the
     same bits (equal values, same arithmetic), so the gradients are equal bit for bit; the forward plan is

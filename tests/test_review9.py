@@ -154,8 +154,9 @@ def test_an_interrupted_sweep_says_what_it_stored_and_the_rerun_keeps_it(tmp_pat
 
     out = tmp_path / "sweep"
     argv = ["sweep", "demo", "-D", "res=160", "--param", "f=0.5,1,2,4,8,16,32,64", "-o", str(out)]
+    # run outside the checkout (cwd): there, the checkout's rcq/ would shadow the installed wheel
     proc = subprocess.Popen([sys.executable, "-m", "rcq.cli", *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     deadline = time.time() + 60
     while not (out / "f-1.json").is_file() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.05)
