@@ -140,8 +140,9 @@ OPTIONS: tuple[Option, ...] = (
            "take fewer samples where rays cross several gaps, and cost one compare per sample each (BENCHMARKS.md, "
            "issue 19); pre-integrated: none", lo=1, hi=8),
     Option("data_format", "string", "float32",
-           "storage of the data grid: `float32`, `float16` (half the memory, 11 significant bits, magnitudes "
-           "above 65504 refused) or `uint8` (a quarter; 256 levels over the data's range, 0 stays 0)",
+           "storage of the data grid: `float32`, `float16` (half the memory, 11 significant bits; a grid whose "
+           "largest magnitude is above 65504 or below 2^-14 = 6.1e-5 refused) or `uint8` (a quarter; 256 levels "
+           "over the data's range, 0 stays 0)",
            choices=DATA_FORMATS, affects=frozenset({"classified", "table", "skip"})),
     Option("jitter", "boolean", False,
            "shift each pixel sample's samples by a random fraction of the step (from the sampler): banding "

@@ -14,7 +14,9 @@ Storage formats (``data_format``):
 * ``float16``: rounded to half precision (11 significant bits, relative
   error :math:`\le 2^{-11} \approx 4.9\cdot10^{-4}`; magnitudes below
   :math:`6\cdot10^{-5}` lose relative precision, below :math:`3\cdot10^{-8}`
-  become 0), 2 bytes per voxel;
+  become 0), 2 bytes per voxel; refused for a grid whose largest magnitude
+  exceeds 65504 or lies below :math:`2^{-14}` (every value subnormal: the
+  error would exceed :math:`2^{-11}` of the largest value);
 * ``uint8``: 256 levels over the data's range [lo, hi],
   :math:`v = lo + k\,(hi - lo)/255`, error :math:`\le (hi - lo)/510`, 1 byte
   per voxel. When lo = 0 (empty space is 0), 0 stays exactly 0.
@@ -326,9 +328,18 @@ class DataLookup:
                               "(about 1600^3); crop or downsample it")
         self.res = (X, Y, Z)
         self.lo, self.step = 0.0, 1.0
-        if data_format == "float16" and float(np.abs(data).max(initial=0.0)) > 65504.0:
-            raise OptionError(f"data_format='float16' holds magnitudes up to 65504; this grid reaches "
-                              f"{float(np.abs(data).max()):.6g} (use 'float32', or 'uint8' over its range)")
+        if data_format == "float16":
+            top = float(np.abs(data).max(initial=0.0))
+            if top > 65504.0:
+                raise OptionError(f"data_format='float16' holds magnitudes up to 65504; this grid reaches "
+                                  f"{top:.6g} (use 'float32', or 'uint8' over its range)")
+            if 0.0 < top < 2.0**-14:
+                # Every value is a half subnormal (spacing 2^-24, all below 3e-8 stored as 0): the 11 bits
+                # relative to the grid's largest value no longer hold.
+                raise OptionError(f"data_format='float16' keeps 11 significant bits only for grids whose "
+                                  f"largest magnitude is at least 6.1e-05 (2^-14, its smallest normal); this "
+                                  f"grid's is {top:.6g} (use 'float32', 'uint8' over its range, or scale the "
+                                  "data up and the medium's scale down)")
         if data_format == "uint8":
             lo, hi = float(data.min()), float(data.max())
             self.lo, self.step = lo, (hi - lo) / 255.0 if hi > lo else 1.0
