@@ -115,13 +115,14 @@ class Cache:
 
 
 def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0), *, scatter=None,
-              caches: dict | None = None, with_color: bool | None = None) -> MarchPlan:
+              caches: dict | None = None, with_color: bool | None = None, behind: float = 0.0) -> MarchPlan:
     """The march's pieces for ``opts`` on ``grid``: ``lights`` shade (or scatter, with
     ``scatter`` = (albedo, g) in physical mode); ``view`` is the direction towards
     the camera for pre-classified shading. ``caches`` (name -> :class:`Cache`)
     keep what is expensive to build; None builds everything afresh. ``with_color``:
     whether the compositor carries colour (None: when this plan makes any; several
-    volumes share one compositor, coloured if any of them is)."""
+    volumes share one compositor, coloured if any of them is). ``behind``: with ``error_target``, the largest
+    radiance behind a sample besides this volume's TF (:meth:`VolumeRenderer.behind`)."""
     caches = caches if caches is not None else {name: Cache() for name in CACHES}
     inputs = json.dumps([[repr(li) for li in lights], [round(float(c), 6) for c in view], grid.scale])
     rgba = table = None
@@ -145,8 +146,9 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
                              f"gridvolume's filter_type is {grid.filter!r}: use filter_type='trilinear' or "
                              "error_target=0")
         # the block walk sums the error bound (rcq.march.adaptive); its flags skip only where skipping is on
-        key = opts.key("skip") + inputs + ("rates, skipping" if opts.empty_space_skipping else "rates")
-        skipper = caches["skip"].get(key, lambda: _rated_skipper(grid, opts, rgba, table))
+        key = (opts.key("skip") + inputs + ("rates, skipping" if opts.empty_space_skipping else "rates")
+               + f", behind {float(behind)!r}")
+        skipper = caches["skip"].get(key, lambda: _rated_skipper(grid, opts, rgba, table, behind))
     elif opts.empty_space_skipping:  # the block bounds and the walk follow the wrap mode (rcq.march.skip)
         key = opts.key("skip") + inputs + (opts.key("table") if table is not None else "")
         skipper = caches["skip"].get(
@@ -161,10 +163,39 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     return MarchPlan(grid, opts, comp, classify=classify, table=table, source=source, skipper=skipper)
 
 
-def _rated_skipper(grid: Grid, opts: RaycastOptions, rgba, table) -> Skipper:
+def _tf_colour_bound(tf) -> float:
+    """The largest colour channel a linear or window TF gives."""
+    if tf.kind == "linear":
+        return float(np.max(tf.points[:, 1:4]))
+    return float(max(np.max(tf.color), np.max(tf.outside_color)))
+
+
+def environment_bound(scene) -> float:
+    """The environment emitter's largest radiance (0 without one): a ``constant``'s radiance, an ``envmap``'s
+    largest texel times its ``scale``; another emitter's largest radiance over 64^2 directions (an estimate)."""
+    env = scene.environment()
+    if env is None:
+        return 0.0
+    params = mi.traverse(env)
+    keys = set(params.keys())
+    if "radiance.value" in keys:
+        return float(np.max(np.asarray(params["radiance.value"], np.float64)))
+    if {"data", "scale"} <= keys:
+        return float(np.max(np.asarray(params["data"], np.float64)) * np.max(np.asarray(params["scale"])))
+    n = 64
+    u, v = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n)
+    z, phi = 1.0 - 2.0 * u.ravel(), 2.0 * np.pi * v.ravel()
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    si = dr.zeros(mi.SurfaceInteraction3f, n * n)
+    si.wi = -mi.Vector3f(r * np.cos(phi), r * np.sin(phi), z)
+    si.t = dr.inf
+    return float(np.max(np.asarray(env.eval(si), np.float64)))
+
+
+def _rated_skipper(grid: Grid, opts: RaycastOptions, rgba, table, behind: float = 0.0) -> Skipper:
     """The block walk of ``error_target``: the bound's per-block rates, and the skipping flags
     where ``empty_space_skipping`` is on (off: every block walked, none skipped)."""
-    rates = block_rates(grid, opts)
+    rates = block_rates(grid, opts, behind=behind)
     skips = opts.empty_space_skipping
     empty = empty_blocks(grid, opts, classified=rgba, table=table) if skips else np.zeros(rates.shape[:3], bool)
     rated = Skipper(empty, grid.resolution, rates=rates)
@@ -511,19 +542,37 @@ class VolumeRenderer:
         grids = self.grids(scene)
         self._check_volume_tf(grids)  # again: set_options may have changed volume_tf since the grids were read
         lights, view = self._lights_and_view(scene)
+        behind = self.behind(scene, grids)
         if len(grids) == 1:
             return [make_plan(grids[0], self.options.for_volume(self._tf_key(grids[0])), lights, view,
-                              scatter=self.scattering(scene), caches=self.caches)]
+                              scatter=self.scattering(scene), caches=self.caches, behind=behind)]
         # single scattering: each volume's samples with its own albedo and phase; shadow rays through
         # every volume (rcq.march.scatter.media_shadow_transmittance)
         plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), lights, view,
-                           scatter=self.scattering(scene, g), caches=c)
+                           scatter=self.scattering(scene, g), caches=c, behind=behind)
                  for g, c in zip(grids, self._volume_caches, strict=True)]
         if len({p.compositor.with_color for p in plans}) > 1:  # one makes colour, another none
             plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), lights, view,
-                               scatter=self.scattering(scene, g), caches=c, with_color=True)
+                               scatter=self.scattering(scene, g), caches=c, with_color=True, behind=behind)
                      for g, c in zip(grids, self._volume_caches, strict=True)]
         return plans
+
+    def behind(self, scene, grids=None) -> float:
+        """With ``error_target``: the largest radiance that can lie behind a sample besides its own volume's
+        TF colours (:func:`rcq.march.adaptive.block_rates`' ``behind``): the environment's largest radiance,
+        every volume's largest TF colour, and 1 with the opacity AOV (whose error is the optical depth's).
+        0 without ``error_target``."""
+        opts = self.options
+        if opts.error_target <= 0.0:
+            return 0.0
+        out = environment_bound(scene)
+        for g in (self.grids(scene) if grids is None else grids):
+            tf = opts.for_volume(self._tf_key(g)).tf
+            if tf is not None and getattr(tf, "kind", None) in ("linear", "window"):
+                out = max(out, _tf_colour_bound(tf))
+        if opts.opacity_aov:
+            out = max(out, 1.0)
+        return out
 
     def _with_environment(self, plan: MarchPlan, scene, ray, sampler, active, seed=None) -> MarchPlan:
         """``plan`` with the environment's single scattering added to its source (fresh directions
@@ -636,7 +685,8 @@ class VolumeRenderer:
                 # rcq.march.skip "Gradients", on the same classified values), the classified grid given
                 caches = dict(self.caches)
                 caches["classified"] = _Given(classified)
-            plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=caches)
+            plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=caches,
+                             behind=self.behind(scene, grids))
         return plan
 
     def _classified_for_gradient(self, scene, inputs):

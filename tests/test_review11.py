@@ -45,3 +45,53 @@ def test_float16_storage_of_a_grid_below_its_normal_range_is_refused_by_name():
     assert "float16" in str(err) and "9.81652e-31" in str(err) and "float32" in str(err), str(err)
     ok = _render(b * 1e-4, {"data_format": "float16"}, scale=3e4)
     assert np.abs(ok - ref).max() < 2.0**-11 * 3.0 * 2
+
+
+_BLACK = "-1024 0 0 0 0; 300 0 0 0 0; 400 0 0 0 0.8; 3000 0 0 0 0.9"  # a black TF: a silhouette
+
+
+def test_error_target_bounds_a_black_tf_against_a_bright_sky():
+    """A user renders a CT-like grid (a blob in Hounsfield units, -1024 to 2976) as a silhouette: a black
+    linear TF (every colour 0, opacity from 300 HU) against a white sky, with ``error_target`` 1e-3. The
+    image's error against ``samples_per_voxel`` 64 was 0.193 at every target (1e-2, 1e-3): the bound
+    charged the extinction's errors by the TF's largest colour, 0 here, so it was 0 and every ray took the
+    coarsest step (2 h; the same image as ``samples_per_voxel`` 0.5). The radiance from behind a sample
+    is the background's (and other volumes') too: now the factor is the largest of the TF's colours, the
+    environment's radiance, the other volumes' colours (and 1 with the opacity AOV). Measured: 0 at 1e-2
+    and 1e-3 (the bound asks for the finest step here). The same holds for a sky brighter than the TF
+    (physical mode on random data, scale 6, a sky of 1e4: 0.113 at a target of 1e-2 before, now 0)."""
+    hu = _blob() * 4000 - 1024
+    integ = {"tf": "linear", "tf_points": _BLACK}
+    ref = _render(hu, {**integ, "samples_per_voxel": 64}, res=(24, 24))
+    img = _render(hu, {**integ, "error_target": 1e-3, "samples_per_voxel": 0.5}, res=(24, 24))
+    assert np.abs(img - ref).max() < 1e-3, np.abs(img - ref).max()
+    noise = np.random.default_rng(1).uniform(0, 1, (16, 16, 16))
+    d = {}
+    for name, o in (("ref", {"samples_per_voxel": 64}), ("et", {"error_target": 1e-2, "samples_per_voxel": 0.5})):
+        scene = grid_scene(noise, integrator={"type": "raycast", **o}, env=[1e4] * 3, scale=6.0, res=(24, 24))
+        d[name] = np.array(mi.render(mi.load_dict(scene), spp=1))
+    assert np.abs(d["et"] - d["ref"]).max() < 1e-2, np.abs(d["et"] - d["ref"]).max()
+
+
+def test_error_target_bounds_a_black_volume_in_front_of_a_bright_one():
+    """A user renders two volumes with ``volume_tf``: the left one black (colour 0, opacity from 0.5),
+    the right one white, against a white sky, with ``error_target`` 1e-3. Seen from the left, the error
+    against ``samples_per_voxel`` 64 was 0.386 at every target (1e-1 to 1e-3): the black volume's bound
+    was 0 (its own TF's largest colour), though the white volume and the sky lie behind it. Now each
+    volume's bound takes the largest colour of every volume and of the sky: measured 1.2e-4 at 1e-1, 6e-8
+    at 1e-3."""
+    import json
+
+    from tests.march.test_volumes import TWO, _scene, _volume
+
+    black = "0 0 0 0 0; 0.5 0 0 0 0.0; 0.7 0 0 0 0.8; 1.2 0 0 0 0.9"
+    base = {"type": "raycast", "termination": 0.0, "tf": "linear",
+            "tf_points": "0 1 1 1 0; 0.6 1 1 1 0.3; 1.2 1 1 1 0.9",
+            "volume_tf": json.dumps({"left": {"tf": "linear", "tf_points": black}})}
+
+    def render(o):
+        return np.array(mi.render(_scene({**base, **o}, {k: _volume(**v) for k, v in TWO.items()}), spp=1))
+
+    ref = render({"samples_per_voxel": 64})
+    img = render({"error_target": 1e-3, "samples_per_voxel": 0.5})
+    assert np.abs(img - ref).max() < 1e-3, np.abs(img - ref).max()

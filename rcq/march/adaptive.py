@@ -14,7 +14,7 @@ sums it; this module computes the per-block coefficients on the host.
 length :math:`\ell` by their midpoint values (the exact solution for a
 constant field). The composite :math:`C = \sum_j c_j (1 - e^{-\tau_j})
 \prod_{i<j} e^{-\tau_i}` has :math:`\partial C/\partial \tau_j = T_j
-e^{-\tau_j}(c_j - C_{>j})`, and :math:`0 \le c_j, C_{>j} \le c_{\max}`, so
+e^{-\tau_j}(c_j - C_{>j})`, and :math:`0 \le c_j, C_{>j} \le c_{\max}` (below), so
 :math:`|\partial C / \partial \tau_j| \le c_{\max}`; to first order in the
 errors
 
@@ -23,8 +23,11 @@ errors
     |\Delta C| \le \sum_j \big(E_j[g] + c_{\max} E_j[\kappa]\big), \qquad
     E_j[\varphi] = \Big|\int_{s_j}^{e_j} \varphi\,dt - \ell\,\varphi(t_{mid})\Big|,
 
-with :math:`c_{\max}` the TF's largest colour (1 in physical mode, where the
-output is T: :math:`|\Delta T| \le \sum_j |\Delta\tau_j|`).
+with :math:`c_{\max}` the largest radiance a sample or what lies behind it can have: the TF's largest
+colour, the background's (the environment's largest radiance), other volumes' colours, 1 with the
+opacity AOV (physical mode: the output is T times the background, :math:`|\Delta T| \le \sum_j
+|\Delta\tau_j|`, so the larger of 1 and the background's radiance); :math:`C_{>j}`, the radiance from
+behind sample j (the background included), is a convex combination of those.
 
 **One segment.** :math:`\varphi(t) = \varphi(v(t))`, v the trilinear
 interpolant along the ray. In a block, let :math:`|v'| \le G`,
@@ -248,11 +251,16 @@ def _continuous(x, left, right, v):
     return np.minimum(left[:, 3], right[:, 3])
 
 
-def block_rates(grid: Grid, opts, k: int = BLOCK) -> np.ndarray:
-    """(BZ, BY, BX, 5) float64: per block the coefficients ``(a_L, a_1, b_L, b_1, kappa_min)``, so that
+def block_rates(grid: Grid, opts, k: int = BLOCK, behind: float = 0.0) -> np.ndarray:
+    r"""(BZ, BY, BX, 5) float64: per block the coefficients ``(a_L, a_1, b_L, b_1, kappa_min)``, so that
     a ray crossing the block over a length L adds ``w ((a_L L + a_1) l^2 + (b_L L + b_1) l)`` to the
     bound on its pixel's error at step l, w = exp(-sum of kappa_min L over the blocks before it), the
-    largest transmittance the ray can have at the block (the module docstring derives them)."""
+    largest transmittance the ray can have at the block (the module docstring derives them).
+
+    ``behind``: the largest radiance that can lie behind a sample besides this TF's colours (the
+    background, other volumes' colours; 1 for the opacity AOV): :math:`C_{>j}` is a convex combination
+    of the colours behind sample j and the background, so the factor on the extinction's errors is
+    :math:`\max(c_{\max}, \text{behind})` (a black TF against a bright sky has :math:`c_{\max} = 0`)."""
     h = grid.voxel_length
     stored = grid.lookup.stored if grid.lookup is not None else (lambda v: np.asarray(v, np.float64))
     mn, mx = (np.asarray(stored(m), np.float64) for m in data_bounds(grid, k))
@@ -265,6 +273,7 @@ def block_rates(grid: Grid, opts, k: int = BLOCK) -> np.ndarray:
     margin = 5e-7 * np.maximum(np.abs(mx), np.abs(mn))
     mn, mx = mn - margin, mx + margin
     x, left, right, cmax, linear_kappa = _tf_pieces(opts.tf, float(mx.max(initial=0.0)))
+    cmax = max(cmax, float(behind))
     K1, K2, dK1, J = _piece_bounds(x, left, right, cmax, mn, mx, h, linear_kappa)
     out = np.empty(mn.shape + (5,))
     out[..., 4] = _min_kappa(x, left, right, mn, mx, h, linear_kappa)

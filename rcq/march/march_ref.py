@@ -77,7 +77,7 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
     return (None if opts.tf is None and source is None else C), T
 
 
-def adaptive_step_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active):
+def adaptive_step_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active, behind: float = 0.0):
     """Each ray's step under ``error_target``, in float64, by a block walk of its own.
 
     The rule of :func:`rcq.march.skip.occupied_interval` (the block a quarter
@@ -88,19 +88,19 @@ def adaptive_step_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active):
     """
     from rcq.march.adaptive import F_MAX
 
-    A, B = bound_sums_ref(grid, opts, a, b, t0, t1, active)
+    A, B = bound_sums_ref(grid, opts, a, b, t0, t1, active, behind)
     eps, h = opts.error_target, grid.voxel_length
     with np.errstate(divide="ignore"):
         step = 2.0 * eps / (B + np.sqrt(B * B + 4.0 * eps * A))
     return np.clip(step, h / F_MAX, h / opts.samples_per_voxel)
 
 
-def bound_sums_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active):
+def bound_sums_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active, behind: float = 0.0):
     """``(A, B)`` per ray: the error bound is ``A l^2 + B l`` at step l (float64 block walk)."""
     from rcq.march.adaptive import block_rates
     from rcq.march.skip import BLOCK
 
-    rates = block_rates(grid, opts)  # (BZ, BY, BX, 5): the bound's inputs, like the TF
+    rates = block_rates(grid, opts, behind=behind)  # (BZ, BY, BX, 5): the bound's inputs, like the TF
     res = np.array(grid.resolution, np.float64)
     nb = np.array(rates.shape[2::-1])  # (BX, BY, BZ)
     N = a.shape[0]
