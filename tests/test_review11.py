@@ -95,3 +95,27 @@ def test_error_target_bounds_a_black_volume_in_front_of_a_bright_one():
     ref = render({"samples_per_voxel": 64})
     img = render({"error_target": 1e-3, "samples_per_voxel": 0.5})
     assert np.abs(img - ref).max() < 1e-3, np.abs(img - ref).max()
+
+
+def test_one_bright_voxel_is_visible_with_the_data_relative_preset():
+    """A user renders a scan holding one non-zero voxel (1000 in a 16^3 grid of 0s: a point source, a
+    test of their pipeline) with ``rcq render`` and the default preset (``auto``: ``mr-generic``, its
+    points percentiles of the voxels above the minimum). The image was black at every size (24 to 96
+    pixels: no pixel with opacity), with the warning "only 0.024% of the voxels lie between the TF's
+    first and last points; the TF may be written for other units": the percentiles of one value, nudged
+    apart downwards from it by 1e-6 of the range, put the whole opacity ramp in [999.999, 1000], which the
+    trilinear interpolant reaches only at the voxel's centre. Now the points that meet at the top value
+    are spread evenly down towards the next lower voxel value (here 0: the ramp from 667 to 1000), and
+    the voxel shows (48 pixels: opacity up to 0.28; 96: 0.54 over 4 pixels). A mask keeps its opaque
+    inside (``tests/test_review4.py``)."""
+    from rcq.io.readers import Scan
+    from rcq.scan.render import prepare, render_scan
+
+    d = np.zeros((16, 16, 16), np.float32)
+    d[8, 8, 8] = 1000
+    scan = Scan(data=d, spacing=np.ones(3), origin=np.zeros(3), direction=np.eye(3), source="one", format="npy")
+    said = []
+    prep = prepare(scan, res=48, spp=1, warn=said.append)
+    img = np.array(render_scan(prep, raycast={"opacity_aov": True}))
+    assert img[..., 3].max() > 0.2, img[..., 3].max()
+    assert not said, said

@@ -124,13 +124,21 @@ def _percentiles(data: np.ndarray, ps) -> np.ndarray:
     top = float(fg.max())
     if vals[-1] > top:  # nudged above every voxel (few distinct values at the top: a mask, a constant volume):
         # the points end at the data's largest value instead, nudged downwards, so the TF's last points (a
-        # ramp's top) fall on the data and not beyond it (where no voxel would ever take their opacity)
+        # ramp's top) fall on the data and not beyond it (where no voxel would ever take their opacity).
+        # The points that met at the top are spread evenly down towards the next lower voxel value (a
+        # mask's background): the interpolated values between them are what the image shows of the top
+        # voxels, and a top voxel alone (one bright voxel) reaches the top value only at its centre.
+        step = 1e-6 * span
+        under = flat[flat < top]
+        if under.size:  # not a constant volume
+            run = len({float(p) for p, v in zip(ps, vals, strict=True) if v >= top})
+            step = max(step, (top - float(under.max())) / max(run, 1))
         vals[-1] = top
         for i in range(len(vals) - 2, -1, -1):
             if ps[i] == ps[i + 1]:
                 vals[i] = vals[i + 1]
             elif vals[i] >= vals[i + 1]:
-                vals[i] = float(np.nextafter(np.float32(vals[i + 1] - 1e-6 * span), np.float32(-np.inf)))
+                vals[i] = float(np.nextafter(np.float32(vals[i + 1] - step), np.float32(-np.inf)))
     return vals
 
 
