@@ -119,3 +119,28 @@ def test_one_bright_voxel_is_visible_with_the_data_relative_preset():
     img = np.array(render_scan(prep, raycast={"opacity_aov": True}))
     assert img[..., 3].max() > 0.2, img[..., 3].max()
     assert not said, said
+
+
+@pytest.mark.parametrize("points, said", [
+    ("-3e38 0 0 0 0; 3e38 1 1 1 0.5", r"lie 6e\+38 apart, beyond float32's range"),
+    ("0 0 0 0 0; 1e38 1 1 1 0.5", "below float32's smallest normal"),
+])
+def test_a_tf_float32_cannot_evaluate_is_refused_by_name(points, said):
+    """A user's data reach float32's extremes (a blob scaled to 1e38, or spread over -3e38 to 3e38) and
+    their linear TF spans the data's range. Over [-3e38, 3e38] the image held 261 NaN values of 768,
+    silently (``v - x_k`` overflows to inf, times a slope flushed to 0: NaN); over [0, 1e38] the
+    image was the sky alone (mean 1.0 against 0.604 for the same blob and TF in units of 1): the slope
+    0.5 / 1e38 = 5e-39 is below float32's smallest normal, flushed to 0, so the TF was flat at 0. Now
+    such a TF is refused when it is built, naming the two points and float32's limit; the data at 1e37
+    with its TF renders as the blob in units of 1 does (mean 0.604)."""
+    from rcq.options import RaycastOptions
+
+    with pytest.raises(OptionError, match=said) as info:
+        RaycastOptions(tf="linear", tf_points=points)
+    assert "control points 1 and 2" in str(info.value)
+    with pytest.raises(RuntimeError, match=said):  # a scene's raycast: Mitsuba's load error carries it
+        _render(_blob(12), {"tf": "linear", "tf_points": points}, res=(16, 16))
+    b = _blob(12)
+    one = _render(b, {"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 1 1 0.5"}, res=(16, 16))
+    big = _render(b * 1e37, {"tf": "linear", "tf_points": "0 0 0 0 0; 1e37 1 1 1 0.5"}, res=(16, 16))
+    assert np.abs(big - one).max() < 1e-5

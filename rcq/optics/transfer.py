@@ -87,6 +87,28 @@ def _count_at_most(v, X, K: int):
     return n
 
 
+#: float32's largest value and its smallest normal (the CPU backend flushes smaller magnitudes to 0)
+_F32_MAX, _F32_TINY = float(np.finfo(np.float32).max), float(np.finfo(np.float32).tiny)
+
+
+def _check_float32_segments(pts: np.ndarray) -> None:
+    """OptionError where the kernel's float32 cannot evaluate a segment: values further apart than
+    float32's range (``v - x_k`` overflows: NaN), or a colour or opacity slope below its smallest normal
+    (flushed to 0: the segment would be flat)."""
+    for k in range(pts.shape[0] - 1):
+        (x0, x1), width = pts[k:k + 2, 0], pts[k + 1, 0] - pts[k, 0]
+        where = f"transfer function: control points {k + 1} and {k + 2} (values {x0:g}, {x1:g})"
+        if width > _F32_MAX:
+            raise OptionError(f"{where} lie {width:g} apart, beyond float32's range ({_F32_MAX:.4g}): the "
+                              "kernel's differences overflow (NaN); rescale the data (and the TF's values)")
+        slopes = np.abs(pts[k + 1, 1:] - pts[k, 1:]) / width
+        if np.any((slopes > 0) & (slopes < _F32_TINY)):
+            raise OptionError(f"{where}: a colour or opacity changes by {float(slopes[slopes > 0].min()):.3g} "
+                              f"per unit value, below float32's smallest normal ({_F32_TINY:.3g}), which the "
+                              "backend flushes to 0 (the segment would be flat); rescale the data (and the "
+                              "TF's values)")
+
+
 @dataclass(frozen=True)
 class LinearTF:
     """Piecewise-linear transfer function through control points.
@@ -118,6 +140,7 @@ class LinearTF:
                 "transfer function: control-point values must be strictly increasing "
                 f"(got {pts[:, 0].tolist()})"
             )
+        _check_float32_segments(pts)
         for i, row in enumerate(pts):
             for j, name in enumerate(("r", "g", "b", "alpha"), 1):
                 x = row[j]
