@@ -288,7 +288,7 @@ def test_gradients_replay_the_rays_own_step(rng, monkeypatch):
     # steps. The step is chosen from the data but held fixed in the derivative, as the layout
     # is (the grid's cached block bounds keep the twin's steps those of the unperturbed data).
     # The data lie in [0.4, 0.5], inside one TF segment (0.35 to 0.7): there the bound lets each ray take
-    # its own step, 10.6 to 16.4 per voxel over these rays (measured), where data over the TF's whole range
+    # its own step, 10 to 18 per voxel over these rays (measured on four seeds), where data over the TF's whole range
     # (uniform in [0, 1]) held every ray at the ceiling F_MAX = 64, the same step for all, which a replay
     # at any one fixed step would have passed (and cost 49 s of central differences at 556 steps a ray).
     from rcq.march.adaptive import F_MAX
@@ -308,7 +308,8 @@ def test_gradients_replay_the_rays_own_step(rng, monkeypatch):
         hit, t_near, t_far = unit_box_interval_ref(a, b)
         t0 = np.maximum(t_near, 0.0)
         on = hit & (t_far > t0)
-        step = adaptive_step_ref(grid, opts, a, b, np.where(on, t0, 0.0), np.where(on, t_far, 0.0), on)
+        behind = scene.integrator().renderer.behind(scene)  # the sky's radiance behind the samples, as the kernel
+        step = adaptive_step_ref(grid, opts, a, b, np.where(on, t0, 0.0), np.where(on, t_far, 0.0), on, behind)
         rate = grid.voxel_length / step[on]
         assert rate.max() < F_MAX and rate.max() > 1.2 * rate.min() and rate.min() > opts.samples_per_voxel, rate
         # The TF enters the bound: a central difference in a TF opacity would move the twin's steps with it
