@@ -170,6 +170,10 @@ def _tf_colour_bound(tf) -> float:
     return float(max(np.max(tf.color), np.max(tf.outside_color)))
 
 
+#: an envmap's largest texel by its data array's JIT index (the last one asked)
+_ENV_MAX: dict[int, float] = {}
+
+
 def environment_bound(scene) -> float:
     """The environment emitter's largest radiance (0 without one): a ``constant``'s radiance, an ``envmap``'s
     largest texel times its ``scale``; another emitter's largest radiance over 64^2 directions (an estimate)."""
@@ -181,7 +185,13 @@ def environment_bound(scene) -> float:
     if "radiance.value" in keys:
         return float(np.max(np.asarray(params["radiance.value"], np.float64)))
     if {"data", "scale"} <= keys:
-        return float(np.max(np.asarray(params["data"], np.float64)) * np.max(np.asarray(params["scale"])))
+        data = params["data"]  # the texels' largest, once per data array (a render each frame would copy them)
+        top = _ENV_MAX.get(data.array.index)
+        if top is None:
+            top = float(dr.max(data.array)[0]) if dr.width(data.array) else 0.0
+            _ENV_MAX.clear()
+            _ENV_MAX[data.array.index] = top
+        return top * float(np.max(np.asarray(params["scale"])))
     n = 64
     u, v = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n)
     z, phi = 1.0 - 2.0 * u.ravel(), 2.0 * np.pi * v.ravel()

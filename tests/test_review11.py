@@ -144,3 +144,25 @@ def test_a_tf_float32_cannot_evaluate_is_refused_by_name(points, said):
     one = _render(b, {"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 1 1 0.5"}, res=(16, 16))
     big = _render(b * 1e37, {"tf": "linear", "tf_points": "0 0 0 0 0; 1e37 1 1 1 0.5"}, res=(16, 16))
     assert np.abs(big - one).max() < 1e-5
+
+
+def test_the_environment_bound_of_an_envmap_is_its_largest_texel_times_its_scale():
+    """error_target's radiance behind a sample reads an envmap's largest texel (times its scale): here one
+    texel of 7.5 among values below 3, scale 2, gives 15 (the bitmap's own maximum, as Mitsuba stores the
+    texels unscaled). Read once per data array (a render per frame copied the whole texture to float64 on
+    the host): new texels through params.update() are read anew (a texel of 9: 18)."""
+    import drjit as dr
+
+    from rcq.renderer import environment_bound
+
+    img = np.random.default_rng(1).uniform(0, 3, (16, 32, 3)).astype(np.float32)
+    img[5, 7, 1] = 7.5
+    scene = mi.load_dict({"type": "scene", "e": {"type": "envmap", "bitmap": mi.Bitmap(img), "scale": 2.0}})
+    assert environment_bound(scene) == 15.0 and environment_bound(scene) == 15.0
+    params = mi.traverse(scene)
+    data = np.array(params["e.data"])
+    data[3, 4, 0] = 9.0
+    params["e.data"] = mi.TensorXf(data)
+    params.update()
+    assert environment_bound(scene) == 18.0
+    assert dr.width(params["e.data"].array) == data.size
