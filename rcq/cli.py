@@ -587,7 +587,11 @@ def main(argv=None) -> int:
             args = build_parser().parse_args(argv)
         except SystemExit as exc:  # usage errors (one line, printed) and --help
             return exc.code if isinstance(exc.code, int) else 2
-        return args.func(args)
+        import warnings
+
+        with warnings.catch_warnings():  # the library's warnings as lines of rcq's own (restored after)
+            warnings.showwarning = lambda message, *_, **__: _warn(str(message))
+            return args.func(args)
     except SystemExit:
         raise
     except KeyboardInterrupt as exc:

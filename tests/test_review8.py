@@ -279,3 +279,30 @@ def test_rcq_exact_refuses_a_medium_that_is_no_shapes_interior():
     d["sensor"]["medium"] = {"type": "ref", "id": "air"}
     said = _refusal(lambda: mi.render(mi.load_dict(d)))
     assert said.startswith("SceneError: ") and "'air'" in said and "sensor" in said, said
+
+
+def test_the_command_line_says_a_librarys_warning_in_one_line_of_its_own(tmp_path, capsys):
+    """``rcq render`` of a scene with a floor printed Python's warning format, two lines: '/path/rcq/io/
+    scene.py:267: UserWarning: raycast draws media only: ...' and the source line that warned. Now the
+    warning is one line, 'rcq: warning: ...', as rcq's own warnings are (and as its fuzz test expects)."""
+    from rcq.cli import main
+
+    scene = tmp_path / "floor.xml"
+    scene.write_text("""<scene version="3.0.0">
+    <integrator type="raycast"/>
+    <sensor type="perspective">
+        <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
+    </sensor>
+    <emitter type="constant"/>
+    <shape type="rectangle" id="floor"><transform name="to_world"><translate y="-1.5"/></transform></shape>
+    <shape type="cube"><bsdf type="null"/>
+        <medium type="homogeneous" name="interior">
+            <float name="sigma_t" value="0.5"/><float name="albedo" value="0"/>
+        </medium>
+    </shape>
+</scene>""")
+    assert main(["render", str(scene), "-o", str(tmp_path / "x.png"), "-q"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["rcq: warning: raycast draws media only: 1 other shape 'floor' (Rectangle) is not drawn and "
+                   "does not block the volume (volpath draws it); the environment is seen through"], err
