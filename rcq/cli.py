@@ -11,6 +11,7 @@ missing or unusable libLLVM says what to install.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -581,6 +582,24 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+@contextlib.contextmanager
+def _threads_kept():
+    """Dr.Jit's thread count as it was before the command (``-t N`` sets it for the command alone): a
+    program that calls :func:`main` keeps its own (left at 1, Mitsuba 3.9.1's OpenEXR reader then waits
+    on itself for ever: rcq.io.scene._loading_threads)."""
+    try:
+        import drjit as dr
+    except ImportError:  # the command says why (libLLVM, the install)
+        yield
+        return
+    n = dr.thread_count()
+    try:
+        yield
+    finally:
+        if dr.thread_count() != n:
+            dr.set_thread_count(n)
+
+
 def main(argv=None) -> int:
     try:
         try:
@@ -589,8 +608,8 @@ def main(argv=None) -> int:
             return exc.code if isinstance(exc.code, int) else 2
         import warnings
 
-        with warnings.catch_warnings():  # the library's warnings as lines of rcq's own (restored after)
-            warnings.showwarning = lambda message, *_, **__: _warn(str(message))
+        with warnings.catch_warnings(), _threads_kept():  # both restored after the command
+            warnings.showwarning = lambda message, *_, **__: _warn(str(message))  # as lines of rcq's own
             return args.func(args)
     except SystemExit:
         raise

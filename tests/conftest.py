@@ -48,6 +48,17 @@ def _llvm_variant():
     gc.collect()
 
 
+@pytest.fixture(autouse=True)
+def _threads_restored():
+    """Each test leaves Dr.Jit's thread count as it found it: a test left at 1 (an in-process ``-t 1``)
+    made a later test's EXR read in the same process wait for ever (Mitsuba 3.9.1's OpenEXR reader on a
+    one-thread pool: rcq.io.scene._loading_threads), which pytest-xdist's test order exposed."""
+    n = dr.thread_count()
+    yield
+    if dr.thread_count() != n:
+        dr.set_thread_count(n)
+
+
 @pytest.fixture
 def one_thread():
     """Dr.Jit's CPU kernels on one thread for the test: with several, a scatter-add (a data gradient into

@@ -58,17 +58,27 @@ def test_old_libllvm_is_refused_before_it_can_abort(tmp_path):
     assert "libLLVM 15" in proc.stderr and "apt-get install libllvm19" in proc.stderr
 
 
-def test_render_sets_options_the_xml_does_not_expose_and_threads(tmp_path, capsys):
+def test_render_sets_options_the_xml_does_not_expose_and_threads(tmp_path, capsys, monkeypatch):
     import drjit as dr
+
+    import rcq.io.scene
 
     out = tmp_path / "f.exr"
     threads = dr.thread_count()
-    try:
-        rc = cli.main(["render", scene_path("absorb.xml"), "-o", str(out), "-D", "res=16", "--spp", "1",
-                       "--raycast", "samples_per_voxel=0.5", "--raycast", "termination=0", "-t", "1"])
-        assert rc == 0 and dr.thread_count() == 1
-    finally:
-        dr.set_thread_count(threads)
+    seen = []
+    original = rcq.io.scene.render
+
+    def render_counting_threads(*args, **kwargs):
+        seen.append(dr.thread_count())
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(rcq.io.scene, "render", render_counting_threads)
+    rc = cli.main(["render", scene_path("absorb.xml"), "-o", str(out), "-D", "res=16", "--spp", "1",
+                   "--raycast", "samples_per_voxel=0.5", "--raycast", "termination=0", "-t", "1"])
+    # -t 1 for the command's render; the caller's count is back after it (left at 1, a later EXR read in
+    # the same process waited for ever: rcq.io.scene._loading_threads)
+    assert rc == 0 and seen == [1] and dr.thread_count() == threads
+    monkeypatch.undo()
     scene = load_scene(scene_path("absorb.xml"), res=16)
     scene.integrator().set_options(samples_per_voxel=0.5, termination=0.0)
     np.testing.assert_array_equal(io.read_exr(str(out)), render(scene, spp=1, seed=0))
