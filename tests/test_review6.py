@@ -191,8 +191,10 @@ def test_render_with_one_thread_loads_a_scene_with_an_envmap(tmp_path):
     text = text[:start] + sky + text[text.index("</emitter>", start) + len("</emitter>"):]
     data = os.path.join(os.path.dirname(rcq.scenes.path("absorb.xml")), "data", "absorb.vol")
     (tmp_path / "scene.xml").write_text(text.replace("data/absorb.vol", data), encoding="utf-8")
-    code = ("import sys, drjit as dr; from rcq.cli import main; rc = main(sys.argv[1:]); "
-            "print('threads', dr.thread_count()); sys.exit(rc)")
+    # the thread count during the render (cli.main restores the caller's after the command)
+    code = ("import sys, drjit as dr, rcq.io.scene as s; r = s.render; "
+            "s.render = lambda *a, **k: (print('threads', dr.thread_count()), r(*a, **k))[1]; "
+            "from rcq.cli import main; sys.exit(main(sys.argv[1:]))")
     proc = subprocess.run([sys.executable, "-c", code, "render", str(tmp_path / "scene.xml"), "-t", "1",
                            "-D", "res=8", "-o", str(tmp_path / "out.exr")],
                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
