@@ -213,7 +213,7 @@ def _homogeneous_ball(sigma_t):
                  "interior": {"type": "homogeneous", "albedo": 0.0, "scale": SCALE, "sigma_t": sigma_t}}})
 
 
-def test_a_homogeneous_medium_with_an_rgb_sigma_t_renders_or_is_refused_by_name(tmp_path, capsys):
+def test_a_homogeneous_medium_with_an_rgb_sigma_t_renders_or_is_refused_by_name(tmp_path, capsys, one_thread):
     """The user wrote the homogeneous medium as Mitsuba's examples often do, ``<rgb name="sigma_t"
     value="0.8"/>`` (and a ``scale``): ``rcq render`` said ``rcq: error: float() argument must be a string
     or a real number, not 'Float'`` (the renderer keyed a one-value sigma_t by ``float(t[0])``, which an
