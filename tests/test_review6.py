@@ -616,7 +616,7 @@ def _cube_scene(integrator: str, half: float):
                      "type": "gridvolume", "to_world": T().translate(-0.75).scale(1.5), "data": mi.TensorXf(data)}}}})
 
 
-def test_a_medium_shape_moved_by_params_update_is_rendered_where_it_now_is():
+def test_a_medium_shape_moved_by_params_update_is_rendered_where_it_now_is(one_thread):
     """The user animated their scene the Mitsuba way: ``params = mi.traverse(scene)``, the medium's cube
     shrunk by ``params["cube.vertex_positions"] = 0.5 * ...``, ``params.update()``. volpath renders the
     smaller cube (image mean 0.525 -> 0.755); raycast and rcq_exact kept rendering the old one (0.526 both
@@ -647,7 +647,7 @@ def test_a_medium_shape_moved_by_params_update_is_rendered_where_it_now_is():
     assert np.array_equal(moved, np.array(mi.render(fresh, spp=4, seed=1)))
 
 
-def test_rcq_exact_sees_the_data_and_scale_changed_by_params_update():
+def test_rcq_exact_sees_the_data_and_scale_changed_by_params_update(one_thread):
     """``rcq_exact`` read its grids once: after ``params["cube.interior_medium.sigma_t.data"]`` tripled
     and ``params.update()`` it rendered the old image (mean 0.478 before and after; the scale set to 0.1
     too). Now the media's data arrays and scales are part of what it checks each render: the updated
