@@ -188,3 +188,40 @@ def test_experiments_run_at_a_tiny_size(tmp_path):
     assert len(r["loss"]) == 3 and len(r["flip"]) == 2 and len(r["tf_error"]) == 2
     _bench("grad_cost_scan.py", "--res", "12", "--repeats", "1", "--json", str(j))
     assert all(row["ratio"] > 0 for row in json.loads(j.read_text(encoding="utf-8"))["rows"])
+
+
+def _lum_scene(tmp_path, pixel_format):
+    """The demo scene (8x8) with its film's ``pixel_format`` set as a Mitsuba user writes it."""
+    text = open(scene_path("demo.xml"), encoding="utf-8").read()
+    assert text.count("<film type=\"hdrfilm\">") == 1
+    text = text.replace('<film type="hdrfilm">',
+                        f'<film type="hdrfilm"><string name="pixel_format" value="{pixel_format}"/>')
+    p = tmp_path / f"demo_{pixel_format}.xml"
+    p.write_text(text, encoding="utf-8")
+    import shutil
+    shutil.copytree(os.path.join(os.path.dirname(scene_path("demo.xml")), "data"), tmp_path / "data",
+                    dirs_exist_ok=True)
+    return load_scene(str(p), res=8)
+
+
+@pytest.mark.parametrize("film, target", [("luminance", "rgb"), ("rgb", "grey"), ("luminance", "grey")])
+def test_a_grey_target_or_film_is_fitted_on_the_luminance(tmp_path, film, target):
+    """A user fits a scene whose film has ``pixel_format="luminance"``, or fits an RGB film to a grey
+    target (a ``Y`` EXR, as Mitsuba's luminance film writes). Before: the luminance film's one channel
+    was compared with each of the target's R, G and B (broadcast: a first loss of 0.0994 on the random
+    target here, where the luminances' mean squared difference is 0.0852), and a one-channel target was
+    refused ("expected an RGB image"). Now both sides are compared in Y, :math:`0.212671 R + 0.715160 G
+    + 0.072169 B` (Mitsuba's ``mi.luminance``): the first iteration's loss is the mean squared
+    difference of the luminances, computed here in float64 from a plain render at the fit's first seed
+    (seed 0, spp 1, no parameter changed yet)."""
+    rgb_target = np.random.default_rng(5).uniform(0.0, 0.6, (8, 8, 3)).astype(np.float32)
+    w = np.array([0.212671, 0.715160, 0.072169])
+    y_target = rgb_target.astype(np.float64) @ w
+    scene = _lum_scene(tmp_path, film)
+    img = np.array(mi.render(scene, spp=1, seed=0), dtype=np.float64)
+    y_render = img[..., 0] if img.shape[2] < 3 else img[..., :3] @ w
+    given = rgb_target if target == "rgb" else y_target.astype(np.float32)[..., None]
+    res, _ = fit.fit_tf(scene, [given], iterations=1, spp=1, start=None)
+    expected = np.mean((y_render - y_target) ** 2)
+    assert abs(res.loss[0] - expected) <= 1e-5 * expected + 1e-9, (res.loss[0], expected)
+    assert res.initial_images[0].shape[2] == (1 if film == "luminance" else 3)  # the film's own channels shown

@@ -12,7 +12,12 @@ tutorial, on the Mitsuba API a user scripts with:
   ``opt.step()``, clamps each parameter to its allowed range and writes it
   back with ``params.update(opt)``.
 * The loss of one iteration is the mean over views of
-  :math:`\\frac{1}{3HW}\\sum_{p,c} (I_{p,c} - T_{p,c})^2`.
+  :math:`\\frac{1}{3HW}\\sum_{p,c} (I_{p,c} - T_{p,c})^2`, in the channels the
+  target and the film share (:func:`check_target`): R, G, B; or Y, the
+  luminance, where the target is grey (one channel: a ``Y`` EXR, a grey
+  PNG) or the film is (``pixel_format`` ``luminance``): an RGB render's Y is
+  :data:`LUMINANCE` . (R, G, B), Mitsuba's ``mi.luminance``, and then the
+  sum is over one channel (:math:`\\frac{1}{HW}`).
 
 :func:`fit_tf` fits a linear TF's control-point colours and opacities
 (``integrator.tf_points_color``, ``integrator.tf_points_alpha``; their
@@ -36,9 +41,13 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import Interrupted, OptionError, SceneError, interruption, read_json
+from rcq.io.images import colour
 
 #: What ``rcq fit --fit`` accepts, and the traversed key (suffix) each names.
 TF_PARTS = {"color": "tf_points_color", "alpha": "tf_points_alpha"}
+
+#: the luminance of linear sRGB (Rec. 709) primaries, as Mitsuba's ``mi.luminance`` weighs R, G, B
+LUMINANCE = (0.212671, 0.715160, 0.072169)
 
 
 @dataclass
@@ -67,6 +76,12 @@ class FitResult:
 def film_size(sensor) -> tuple[int, int]:
     w, h = sensor.film().size()
     return int(w), int(h)
+
+
+def film_channels(sensor) -> int:
+    """The colour channels of ``sensor``'s film: 1 for Mitsuba's ``luminance`` and ``luminance_alpha``
+    pixel formats (Y), else 3 (R, G, B)."""
+    return 1 if sensor.film().base_channels_count() < 3 else 3
 
 
 def image_size(sensor) -> tuple[int, int]:
@@ -105,28 +120,46 @@ def _read_srgb(path: str) -> np.ndarray:
     import imageio.v3 as iio
 
     a = np.asarray(iio.imread(path))
-    if a.ndim == 2:
-        a = np.repeat(a[..., None], 3, axis=2)
-    x = a[..., :3].astype(np.float64) / (65535.0 if a.dtype == np.uint16 else 255.0)
+    if a.ndim == 2:  # grey: one channel, Y
+        a = a[..., None]
+    x = (a[..., :1] if a.shape[2] < 3 else a[..., :3]).astype(np.float64) / (65535.0 if a.dtype == np.uint16 else 255.0)
     lin = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)  # the sRGB curve's inverse
     return lin.astype(np.float32)
 
 
 def check_target(img, sensor, name: str = "target") -> np.ndarray:
+    """A target image as the fit compares it: (H, W, 3) linear R, G, B, or (H, W, 1) Y where the image is
+    grey (two dimensions, or one or two channels: Y and its alpha) or the sensor's film is a luminance
+    film (an RGB target is then taken to its luminance, :data:`LUMINANCE`); checked against the film's
+    size and for NaN."""
     a = np.asarray(img, dtype=np.float32)
     if a.ndim == 2:
-        a = np.repeat(a[..., None], 3, axis=2)
-    if a.ndim != 3 or a.shape[2] < 3:
-        raise OptionError(f"fit: {name}: expected an RGB image, got shape {a.shape}")
+        a = a[..., None]
+    if a.ndim != 3 or a.shape[2] < 1:
+        raise OptionError(f"fit: {name}: expected an RGB or a grey (one-channel) image, got shape {a.shape}")
     w, h = image_size(sensor)
     if a.shape[:2] != (h, w):
         crop = " (its crop window)" if (w, h) != film_size(sensor) else ""
         raise OptionError(f"fit: {name} is {a.shape[1]}x{a.shape[0]} pixels but the film{crop} is {w}x{h}: "
                           "render the targets at the film's size or set the film's width and height")
-    a = a[..., :3]
+    a = a[..., :1] if a.shape[2] < 3 else a[..., :3]
     if not np.all(np.isfinite(a)):
         raise OptionError(f"fit: {name} holds NaN or infinite pixels")
-    return np.ascontiguousarray(a)
+    if a.shape[2] == 3 and film_channels(sensor) == 1:
+        a = np.tensordot(a.astype(np.float64), np.array(LUMINANCE), axes=([2], [0]))[..., None]
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+def compared(img, channels: int):
+    """The channels of a render (``mi.TensorXf`` or NumPy, (H, W, C)) that a target of ``channels`` (3 or
+    1) is compared with: R, G, B; or Y, a luminance film's own or an RGB render's :data:`LUMINANCE`
+    weighting (differentiable)."""
+    if channels == 3:
+        return img[:, :, :3] if img.shape[2] != 3 else img
+    if img.shape[2] < 3:
+        return img[:, :, 0:1] if img.shape[2] != 1 else img
+    wr, wg, wb = LUMINANCE
+    return img[:, :, 0:1] * wr + img[:, :, 1:2] * wg + img[:, :, 2:3] * wb
 
 
 def sensors_from_poses(poses, like) -> list:
@@ -276,12 +309,12 @@ def _clamped(value, lo, hi):
 
 
 def render_views(scene, sensors, *, spp: int = 1, seed: int = 0, params=None) -> list[np.ndarray]:
-    """Plain renders of every view (NumPy, RGB), no gradients."""
+    """Plain renders of every view (NumPy: R, G, B, or Y of a luminance film), no gradients."""
     out = []
     with dr.suspend_grad():
         for i, s in enumerate(sensors):
             img = mi.render(scene, params, sensor=s, spp=spp, seed=seed + i)
-            out.append(np.array(img, dtype=np.float32)[..., :3])
+            out.append(np.ascontiguousarray(colour(np.array(img, dtype=np.float32))))
     return out
 
 
@@ -291,7 +324,9 @@ def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, 
     """Fit the traversed parameters ``keys`` of ``scene`` to ``targets`` with Adam.
 
     Args:
-        targets: one (H, W, 3) float array per sensor (linear radiance).
+        targets: one (H, W, 3) or grey (H, W, 1) float array per sensor (linear radiance;
+            :func:`check_target`: a grey target, or any target of a luminance film, is compared with
+            the render's luminance).
         keys: keys of ``mi.traverse(scene)``.
         sensors: the views (default: the scene's sensors).
         bounds: key -> (lo, hi) each value is clamped to after every step
@@ -339,15 +374,17 @@ def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, 
                 opt[k] = dr.resample(opt[k], shape=tuple(shape), filter="linear")  # a new shape resets Adam's state
                 params.update(opt)
             t0 = time.perf_counter()
-            loss_sum, psnrs, imgs = 0.0, [], []
+            loss_sum, psnrs, imgs, seen_imgs = 0.0, [], [], []
             for i, s in enumerate(sensors):
                 img = mi.render(scene, params, sensor=s, spp=spp, seed=seed + it * n + i)
-                rgb = img[:, :, :3] if img.shape[2] != 3 else img
-                loss = dr.mean(dr.square(rgb - ref[i]), axis=None)
+                seen = compared(img, targets[i].shape[2])
+                loss = dr.mean(dr.square(seen - ref[i]), axis=None)
                 dr.backward(loss)
                 loss_sum += float(loss.array[0])
-                im = np.array(dr.detach(rgb), dtype=np.float32)
-                imgs.append(im)
+                im = np.array(dr.detach(seen), dtype=np.float32)
+                seen_imgs.append(im)
+                if it == 0:  # the 'before' pictures: the film's own channels
+                    imgs.append(np.ascontiguousarray(colour(np.array(dr.detach(img), dtype=np.float32))))
                 psnrs.append(psnr(im, targets[i]))
                 if step == "view" or i == n - 1:
                     opt.step()
@@ -363,7 +400,7 @@ def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, 
                 res.initial_images = imgs
             last = it == iterations - 1
             if flip_every and (it % flip_every == 0 or last):
-                res.flip.append((it, float(np.mean([flip(a, b) for a, b in zip(imgs, targets, strict=True)]))))
+                res.flip.append((it, float(np.mean([flip(a, b) for a, b in zip(seen_imgs, targets, strict=True)]))))
                 if evaluate is not None:
                     res.extra.append((it, float(evaluate(params))))
             if progress is not None:
