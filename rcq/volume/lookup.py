@@ -75,6 +75,16 @@ def _cell(p, res, strides):
     return base, w
 
 
+def trilinear_at(at, fx, fy, fz):
+    """Nested lerps (x, then y, then z) of the corners ``at(i, j, k)`` (i, j, k in {0, 1}): one order of
+    operations for every lookup that must agree bit for bit."""
+    c00 = _lerp(at(0, 0, 0), at(1, 0, 0), fx)
+    c10 = _lerp(at(0, 1, 0), at(1, 1, 0), fx)
+    c01 = _lerp(at(0, 0, 1), at(1, 0, 1), fx)
+    c11 = _lerp(at(0, 1, 1), at(1, 1, 1), fx)
+    return _lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)
+
+
 def _trilinear(fetch, base, w, strides):
     """Nested lerps (x, then y, then z) over the cell's 8 corners; ``fetch(index)`` reads one."""
     fx, fy, fz = w
@@ -177,9 +187,7 @@ class ChannelLookup:
             for c in range(C):
                 def at(i, j, k, c=c):
                     return dr.gather(mi.Float, self.array, (ix[i] + iy[j] + iz[k]) * C + c)
-                c00, c10 = _lerp(at(0, 0, 0), at(1, 0, 0), fx), _lerp(at(0, 1, 0), at(1, 1, 0), fx)
-                c01, c11 = _lerp(at(0, 0, 1), at(1, 0, 1), fx), _lerp(at(0, 1, 1), at(1, 1, 1), fx)
-                out.append(_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz))
+                out.append(trilinear_at(at, fx, fy, fz))
             return out
         base, w = _cell(p, self.res, self.strides)
         return [_trilinear(lambda idx, c=c: dr.gather(mi.Float, self.array, idx * C + c), base, w, self.strides)
@@ -460,11 +468,7 @@ class DataLookup:
             return [self._fetch(ix[0] + iy[0] + iz[0])]
         if self.wrap != "clamp":
             at, (fx, fy, fz) = self._wrapped(p, (0, 1))
-            c00 = _lerp(at(0, 0, 0), at(1, 0, 0), fx)
-            c10 = _lerp(at(0, 1, 0), at(1, 1, 0), fx)
-            c01 = _lerp(at(0, 0, 1), at(1, 0, 1), fx)
-            c11 = _lerp(at(0, 1, 1), at(1, 1, 1), fx)
-            return [_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)]
+            return [trilinear_at(at, fx, fy, fz)]
         base, w = self._cell(p)
         return [_trilinear(self._fetch, base, w, self.strides)]
 

@@ -54,7 +54,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import OptionError
-from rcq.volume.lookup import PAD, DataLookup, _lerp, _stencil_gradient, corner_reader
+from rcq.volume.lookup import PAD, DataLookup, _stencil_gradient, corner_reader, trilinear_at
 
 #: edge of a brick, in voxels (a power of two)
 BRICK = 8
@@ -180,11 +180,7 @@ class PackedLookup(DataLookup):
     def eval(self, p):
         """``[v]`` at unit-cube points p, equal to :meth:`DataLookup.eval` bit for bit."""
         at, (fx, fy, fz) = self._voxels(p, (0, 1))
-        c00 = _lerp(at(0, 0, 0), at(1, 0, 0), fx)
-        c10 = _lerp(at(0, 1, 0), at(1, 1, 0), fx)
-        c01 = _lerp(at(0, 0, 1), at(1, 0, 1), fx)
-        c11 = _lerp(at(0, 1, 1), at(1, 1, 1), fx)
-        return [_lerp(_lerp(c00, c10, fy), _lerp(c01, c11, fy), fz)]
+        return [trilinear_at(at, fx, fy, fz)]
 
     def eval_gradient(self, p):
         """Value and central differences, equal to :meth:`DataLookup.eval_gradient` bit for bit."""
