@@ -255,15 +255,17 @@ def cmd_render(args) -> int:
         io.write_image(out, img, alpha=args.alpha)  # by extension: .png, .jpg
         print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}")
         return 0
-    if img.shape[2] in (1, 3, 4):
+    bitmap = scene.sensors()[0].film().bitmap()
+    names = [bitmap.struct_()[i].name for i in range(bitmap.channel_count())]
+    xyz = names[:3] == ["X", "Y", "Z"]  # pixel_format="xyz": CIE XYZ, not R, G, B
+    if img.shape[2] in (1, 3, 4) and not xyz:
         io.write_exr(out, img)
-    else:  # an aov integrator's image: the EXR Mitsuba writes, the film's channels by their names
+    else:  # an aov integrator's image, or XYZ: the EXR Mitsuba writes, the film's channels by their names
         import numpy
 
-        bitmap = scene.sensors()[0].film().bitmap()
-        io.write_exr(out, numpy.array(bitmap), [bitmap.struct_()[i].name for i in range(bitmap.channel_count())])
+        io.write_exr(out, numpy.array(bitmap), names)
     png = os.path.splitext(out)[0] + ".png"
-    io.write_png(png, img)
+    io.write_png(png, io.xyz_to_rgb(img) if xyz else img)
     print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")
     return 0
 

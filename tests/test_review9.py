@@ -298,3 +298,32 @@ def test_compares_image_size_keeps_the_films_crop_window_in_place(tmp_path):
     corner = '<integer name="crop_offset_x" value="63"/><integer name="crop_width" value="1"/>'
     film = load_scene_with(scene(corner), size=16).sensors()[0].film()
     assert list(film.crop_offset()) == [15, 0] and list(film.crop_size()) == [1, 16]
+
+
+def test_render_of_an_xyz_film_writes_x_y_z_channels_and_an_srgb_png(tmp_path, capsys):
+    """A user renders a scene whose film has ``pixel_format="xyz"`` (Mitsuba's CIE XYZ output). Before, the
+    EXR's channels were named R, G, B while holding X, Y, Z (a mean of 0.756 where the RGB film's is
+    0.782), and the PNG showed X, Y, Z as red, green, blue. Now the EXR has Mitsuba's channel names X, Y,
+    Z, with the values Mitsuba's ``srgb_to_xyz`` gives from the RGB film's image (its matrix, the
+    forward one, written out here; rcq converts with the inverse), and the PNG is the RGB film's within
+    one 8-bit step."""
+    import OpenEXR
+    from PIL import Image
+
+    srgb_to_xyz = np.array([[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169],
+                            [0.019334, 0.119193, 0.950227]])  # Mitsuba 3.9.1, include/mitsuba/core/spectrum.h
+    files = {}
+    for fmt in ("rgb", "xyz"):
+        scene = _scene(tmp_path / fmt, film=f'<string name="pixel_format" value="{fmt}"/>', res=8)
+        out = tmp_path / f"{fmt}.exr"
+        assert main(["render", str(scene), "-o", str(out), "-q"]) == 0
+        with OpenEXR.File(str(out)) as f:
+            files[fmt] = {k: np.asarray(v.pixels, np.float64) for k, v in f.channels().items()}
+        files[fmt + "_png"] = np.asarray(Image.open(tmp_path / f"{fmt}.png"), np.int32)[..., :3]
+    capsys.readouterr()
+    assert set(files["xyz"]) == {"X", "Y", "Z"}, set(files["xyz"])
+    rgb = files["rgb"]["RGB"]
+    expected = rgb @ srgb_to_xyz.T
+    for i, c in enumerate("XYZ"):
+        assert np.max(np.abs(files["xyz"][c] - expected[..., i])) < 1e-3, c
+    assert np.max(np.abs(files["xyz_png"] - files["rgb_png"])) <= 1

@@ -44,14 +44,15 @@ def _as_image(img) -> np.ndarray:
 
 
 def write_exr(path: str, img, names=None) -> None:
-    """Write a float32 EXR, atomically: channels Y, Y A (Mitsuba's ``luminance_alpha``), RGB or RGBA; any
-    other count (an ``aov`` integrator's image) by ``names``, one per channel (default R, G, B, C3, C4, ...)."""
+    """Write a float32 EXR, atomically: channels Y, Y A (Mitsuba's ``luminance_alpha``), RGB or RGBA; or
+    by ``names``, one per channel (an ``aov`` integrator's image, an XYZ film's X, Y, Z; other counts
+    default to R, G, B, C3, C4, ...)."""
     import OpenEXR
 
     arr = _as_image(img)
     c = arr.shape[2]
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    if c in (1, 3, 4):
+    if c in (1, 3, 4) and names is None:
         name = {1: "Y", 3: "RGB", 4: "RGBA"}[c]
         channels = {name: arr[..., 0] if name == "Y" else arr}
     else:
@@ -81,6 +82,20 @@ def read_exr(path: str) -> np.ndarray:
         if {"R", "G", "B"} <= set(ch):
             return np.stack([np.asarray(ch[c].pixels, dtype=np.float32) for c in "RGB"], axis=-1)
     raise RcqError(f"image file {path!r} has no Y/RGB/RGBA channels")
+
+
+#: CIE XYZ to linear sRGB (Rec. 709 primaries, D65 white): the inverse of the matrix Mitsuba's
+#: ``srgb_to_xyz`` uses for a film with ``pixel_format="xyz"``
+XYZ_TO_SRGB = np.array([[3.240479, -1.537150, -0.498535],
+                        [-0.969256, 1.875991, 0.041556],
+                        [0.055648, -0.204043, 1.057311]])
+
+
+def xyz_to_rgb(img) -> np.ndarray:
+    """An XYZ image's X, Y, Z as linear sRGB R, G, B (further channels, e.g. alpha, kept)."""
+    arr = np.asarray(img, np.float64)
+    rgb = arr[..., :3] @ XYZ_TO_SRGB.T
+    return np.concatenate([rgb, arr[..., 3:]], axis=-1).astype(np.float32)
 
 
 def colour(img) -> np.ndarray:
