@@ -225,3 +225,11 @@ def test_a_grey_target_or_film_is_fitted_on_the_luminance(tmp_path, film, target
     expected = np.mean((y_render - y_target) ** 2)
     assert abs(res.loss[0] - expected) <= 1e-5 * expected + 1e-9, (res.loss[0], expected)
     assert res.initial_images[0].shape[2] == (1 if film == "luminance" else 3)  # the film's own channels shown
+
+
+def test_an_xyz_film_is_refused_by_the_fit(tmp_path):
+    """A user fits a scene whose film has ``pixel_format="xyz"``. Before, the render's X, Y, Z were compared
+    with the target's R, G, B. Now the fit refuses, naming the film's pixel_format and what to set."""
+    scene = _lum_scene(tmp_path, "xyz")
+    with pytest.raises(fit.OptionError, match='pixel_format="xyz".*rgb or luminance'):
+        fit.fit_tf(scene, [np.zeros((8, 8, 3), np.float32)], iterations=1)

@@ -132,6 +132,9 @@ def check_target(img, sensor, name: str = "target") -> np.ndarray:
     grey (two dimensions, or one or two channels: Y and its alpha) or the sensor's film is a luminance
     film (an RGB target is then taken to its luminance, :data:`LUMINANCE`); checked against the film's
     size and for NaN."""
+    if "pixel_format = xyz" in str(sensor.film()):  # HDRFilm tells its format only in its description
+        raise OptionError(f"fit: {name}: the film has pixel_format=\"xyz\" (CIE X, Y, Z); fit compares R, G, B "
+                          "(or Y): set the film's pixel_format to rgb or luminance")
     a = np.asarray(img, dtype=np.float32)
     if a.ndim == 2:
         a = a[..., None]
