@@ -494,7 +494,9 @@ def colormap_tf(colormap: str, range, opacity, samples: int = 33, tolerance: flo
         raise OptionError(f"transfer function: 'samples' must be an integer from 2 to 256 (got {samples!r})")
     t = _colormap_knots(cmap, tolerance, samples)
     rgb = np.clip(np.asarray(cmap(t), dtype=np.float64)[:, :3], 0.0, 1.0)
-    return color_opacity_tf(np.column_stack([lo + t * (hi - lo), rgb]), opacity)
+    xs = lo + t * (hi - lo)
+    xs[0], xs[-1] = lo, hi  # exactly: lo + (hi - lo) can miss hi by an ulp (a point beside an opacity point at hi)
+    return color_opacity_tf(np.column_stack([xs, rgb]), opacity)
 
 
 def window_level_tf(window: float, level: float, alpha: float = 1.0, color=(1.0, 1.0, 1.0),
