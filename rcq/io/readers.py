@@ -10,7 +10,7 @@ anterior, +z superior), the frame of the NIfTI affine and of nibabel.
 Formats, by extension (a folder is a DICOM series):
 
 ==================== =========================================================
-``.nii``, ``.nii.gz`` NIfTI-1/2 (SimpleITK; its LPS geometry turned to RAS)
+``.nii``, ``.nii.gz`` NIfTI-1/2 (SimpleITK; placed by nibabel's affine: the sform)
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
 a folder              a DICOM series (SimpleITK's GDCM series reader, slices
@@ -139,6 +139,30 @@ def _from_sitk(img, source: str, fmt: str) -> Scan:
                 direction=LPS_TO_RAS @ direction_lps, source=source, format=fmt)
 
 
+def _nifti_affine(path: str):
+    """The NIfTI affine as nibabel (and FSL, SPM, nilearn) take it: the sform where its code is set, else the
+    qform, else the voxel sizes; None where nibabel cannot read the header."""
+    try:
+        import nibabel as nib
+
+        return np.asarray(nib.load(path).affine, dtype=np.float64)
+    except Exception:  # noqa: BLE001 (ITK's reading stands)
+        return None
+
+
+def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
+    """``scan`` placed by a NIfTI ``affine`` (RAS mm, voxel index -> position) instead of ITK's geometry."""
+    m = affine[:3, :3]
+    spacing = np.linalg.norm(m, axis=0)
+    if np.all(np.abs(m - scan.direction * scan.spacing[None, :]) <= 1e-6 * max(1.0, float(np.abs(m).max()))) \
+            and np.allclose(affine[:3, 3], scan.origin, rtol=0, atol=1e-6 * max(1.0, float(np.abs(affine).max()))):
+        return scan
+    if np.any(spacing <= 0):
+        return scan  # a degenerate affine: ITK's geometry stands (its own fallback)
+    return Scan(data=scan.data, spacing=spacing, origin=affine[:3, 3], direction=m / spacing[None, :],
+                source=scan.source, format=scan.format)
+
+
 def _read_dicom_series(folder: str) -> Scan:
     import SimpleITK as sitk
 
@@ -230,6 +254,12 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         except RuntimeError as exc:
             raise SceneError(f"scan {path!r} could not be read: {str(exc).strip().splitlines()[-1]}") from None
         scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS if low.endswith(e)).lstrip("."))
+        if low.endswith((".nii", ".nii.gz")):
+            # ITK takes the qform where the sform's code is not 'scanner' (aligned, Talairach, MNI) and both
+            # are set; nibabel, FSL and SPM take the sform: the affine the README and the Scan promise
+            affine = _nifti_affine(path)
+            if affine is not None:
+                scan = _with_affine(scan, affine)
     elif low.endswith(".npy"):
         try:
             arr = np.load(path, allow_pickle=False)
