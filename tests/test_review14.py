@@ -63,3 +63,41 @@ def test_a_nifti_is_placed_by_its_sform_as_nibabel_places_it(tmp_path):
         np.testing.assert_allclose(scan.affine, nib.load(path).affine, atol=1e-5)
         np.testing.assert_allclose(scan.affine, sform, atol=1e-5)
         np.testing.assert_array_equal(scan.data, data.transpose(2, 1, 0))
+
+
+def test_a_sheared_nifti_is_read_and_placed_by_its_affine(tmp_path, capsys):
+    """A user's CT with a gantry tilt, converted to NIfTI keeping the tilt in the affine (each slice moved
+    0.8 mm anterior per 2 mm slice: a sheared sform, as dcm2niix writes without tilt correction, and as
+    nibabel writes any affine registration's output). ``rcq render ct.nii.gz`` said "could not be read:
+    ITK ERROR: ITK only supports orthonormal direction cosines. No orthonormal definition found!": nothing
+    the user could act on, though rcq's grids take any affine. Now the file is read by nibabel and placed
+    by its affine: Mitsuba's grid returns each voxel's value at the position the affine gives it (200
+    voxels, within 1e-3 of the range), and ``rcq render`` draws it."""
+    import drjit as dr
+    import mitsuba as mi
+    import nibabel as nib
+
+    from rcq.io.readers import read_scan
+    from rcq.io.scene import load_scene
+    from rcq.optics.transfer import LinearTF
+    from rcq.scan.scene import SceneSettings, write_scene
+
+    rng = np.random.default_rng(5)
+    data = (rng.random((12, 10, 8)) * 1000).astype(np.int16)  # nibabel's [x, y, z]
+    affine = np.array([[2, 0, 0, 10], [0, 2, 0.8, -5], [0, 0, 2, 7], [0, 0, 0, 1.0]])
+    path = str(tmp_path / "ct tilt.nii.gz")
+    nib.save(nib.Nifti1Image(data, affine), path)
+    scan = read_scan(path)
+    np.testing.assert_allclose(scan.affine, affine, atol=1e-6)
+    np.testing.assert_array_equal(scan.data, data.transpose(2, 1, 0))
+
+    xml = str(tmp_path / "scene.xml")
+    write_scene(scan, xml, LinearTF([[0, 1, 1, 1, 0], [1000, 1, 1, 1, 1]]), SceneSettings(res=8))
+    med = load_scene(xml).shapes()[0].interior_medium()
+    ijk = np.c_[rng.integers(0, 12, 200), rng.integers(0, 10, 200), rng.integers(0, 8, 200)]
+    world = (affine @ np.c_[ijk, np.ones(200)].T).T[:, :3]
+    mei = dr.zeros(mi.MediumInteraction3f, 200)
+    mei.p = mi.Point3f(*(world[:, c] for c in range(3)))
+    got = np.array(med.get_scattering_coefficients(mei)[2])[0]
+    np.testing.assert_allclose(got, data[ijk[:, 0], ijk[:, 1], ijk[:, 2]], atol=1.0)
+    assert main(["render", path, "-o", str(tmp_path / "ct.png"), "--res", "16"]) == 0, capsys.readouterr().err

@@ -163,6 +163,36 @@ def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
                 source=scan.source, format=scan.format)
 
 
+def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
+    """A NIfTI file whose affine is not a rotation times voxel sizes (sheared: a CT's gantry tilt, an affine
+    registration written into the header), which ITK refuses; read by nibabel, placed by its affine (rcq's
+    grids take any affine ``to_world``). NaN and Inf become 0, as ITK's NIfTI reader makes them."""
+    try:
+        import nibabel as nib
+
+        img = nib.load(path)
+        arr = np.asanyarray(img.dataobj)
+    except Exception:  # noqa: BLE001
+        raise SceneError(f"scan {path!r} could not be read: {itk_message}") from None
+    if arr.ndim == 4 and arr.shape[3] != 1:
+        raise SceneError(f"scan {path!r} is 4D ({arr.shape[3]} volumes of {arr.shape[:3]}); rcq renders one "
+                         "3D volume: extract one (e.g. nibabel's img.slicer[..., 0])")
+    if arr.ndim == 4:
+        arr = arr[..., 0]
+    if arr.ndim != 3:
+        raise SceneError(f"scan {path!r} is {arr.ndim}D; rcq renders 3D volumes")
+    if arr.dtype.kind == "f":
+        arr = np.where(np.isfinite(arr), arr, 0).astype(arr.dtype)
+    affine = np.asarray(img.affine, dtype=np.float64)
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
+    if np.any(spacing <= 0) or abs(np.linalg.det(affine[:3, :3])) <= 1e-12 * float(np.prod(spacing)):
+        raise SceneError(f"scan {path!r}: its affine is singular ({affine[:3, :3].tolist()}): its voxels have no "
+                         "volume; fix the header's sform or qform")
+    fmt = "nii.gz" if path.lower().endswith(".nii.gz") else "nii"
+    return Scan(data=np.ascontiguousarray(arr.transpose(2, 1, 0)), spacing=spacing, origin=affine[:3, 3],
+                direction=affine[:3, :3] / spacing[None, :], source=path, format=fmt)
+
+
 def _read_dicom_series(folder: str) -> Scan:
     import SimpleITK as sitk
 
@@ -252,7 +282,14 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         try:
             img = sitk.ReadImage(path)
         except RuntimeError as exc:
-            raise SceneError(f"scan {path!r} could not be read: {str(exc).strip().splitlines()[-1]}") from None
+            said = str(exc).strip().splitlines()[-1]
+            if low.endswith((".nii", ".nii.gz")) and "orthonormal" in said:  # a sheared affine
+                scan = _read_nifti_sheared(path, said)
+                if spacing is not None:
+                    raise SceneError(f"scan {path!r} carries its own voxel spacing; 'spacing' is for .npy, .vol "
+                                     "and raw files") from None
+                return scan
+            raise SceneError(f"scan {path!r} could not be read: {said}") from None
         scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS if low.endswith(e)).lstrip("."))
         if low.endswith((".nii", ".nii.gz")):
             # ITK takes the qform where the sform's code is not 'scanner' (aligned, Talairach, MNI) and both
