@@ -101,3 +101,30 @@ def test_a_sheared_nifti_is_read_and_placed_by_its_affine(tmp_path, capsys):
     got = np.array(med.get_scattering_coefficients(mei)[2])[0]
     np.testing.assert_allclose(got, data[ijk[:, 0], ijk[:, 1], ijk[:, 2]], atol=1.0)
     assert main(["render", path, "-o", str(tmp_path / "ct.png"), "--res", "16"]) == 0, capsys.readouterr().err
+
+
+def test_an_spm_nifti_pair_hdr_img_is_read_as_nifti(tmp_path, capsys):
+    """A user's SPM output, a NIfTI-1 pair (``wT1.hdr`` with its voxels in ``wT1.img``, nibabel's
+    Nifti1Pair; 2 x 3 x 4 mm, origin (10, 20, 30)). ``rcq render wT1.img`` said "not a known format ...
+    to read it as raw voxels give its shape (X, Y, Z) and dtype", though its header lay beside it, and
+    ``rcq render wT1.hdr --res 16`` took it for an XML scene ("--res apply to a scan file"). Now both
+    read the pair (ITK's NIfTI reader, nibabel's affine) and render; raw reading of an ``.img`` with
+    ``--shape``/``--dtype`` is unchanged."""
+    import nibabel as nib
+
+    from rcq.io.readers import is_scan, read_scan
+
+    data = (np.random.default_rng(2).random((8, 9, 10)) * 1000).astype(np.int16)
+    affine = np.diag([2.0, 3, 4, 1])
+    affine[:3, 3] = [10, 20, 30]
+    nib.save(nib.Nifti1Pair(data, affine), str(tmp_path / "wT1.img"))
+    for name in ("wT1.img", "wT1.hdr"):
+        path = str(tmp_path / name)
+        assert is_scan(path)
+        scan = read_scan(path)
+        np.testing.assert_allclose(scan.affine, affine, atol=1e-6)
+        np.testing.assert_array_equal(scan.data, data.transpose(2, 1, 0))
+        assert main(["render", path, "-o", str(tmp_path / f"{name}.png"), "--res", "16"]) == 0, \
+            capsys.readouterr().err
+    raw = read_scan(str(tmp_path / "wT1.img"), shape=(8, 9, 10), dtype="int16")  # the voxels alone
+    assert raw.format == "raw" and raw.data.shape == (10, 9, 8)

@@ -11,6 +11,7 @@ Formats, by extension (a folder is a DICOM series):
 
 ==================== =========================================================
 ``.nii``, ``.nii.gz`` NIfTI-1/2 (SimpleITK; placed by nibabel's affine: the sform)
+``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
 a folder              a DICOM series (SimpleITK's GDCM series reader, slices
@@ -44,7 +45,9 @@ from rcq.errors import SceneError
 
 #: ITK's physical space is LPS; RAS flips x and y.
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0])
-SITK_EXTENSIONS = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
+#: NIfTI files, and NIfTI-1 (or Analyze 7.5) pairs: a ``.hdr`` header with its voxels in the ``.img`` beside it
+NIFTI_EXTENSIONS = (".nii", ".nii.gz", ".hdr")
+SITK_EXTENSIONS = NIFTI_EXTENSIONS + (".nrrd", ".nhdr", ".mha", ".mhd")
 SCAN_EXTENSIONS = SITK_EXTENSIONS + (".npy", ".vol", ".raw", ".img", ".bin", ".dat")
 
 
@@ -188,7 +191,7 @@ def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
     if np.any(spacing <= 0) or abs(np.linalg.det(affine[:3, :3])) <= 1e-12 * float(np.prod(spacing)):
         raise SceneError(f"scan {path!r}: its affine is singular ({affine[:3, :3].tolist()}): its voxels have no "
                          "volume; fix the header's sform or qform")
-    fmt = "nii.gz" if path.lower().endswith(".nii.gz") else "nii"
+    fmt = next(e for e in NIFTI_EXTENSIONS if path.lower().endswith(e)).lstrip(".")
     return Scan(data=np.ascontiguousarray(arr.transpose(2, 1, 0)), spacing=spacing, origin=affine[:3, 3],
                 direction=affine[:3, :3] / spacing[None, :], source=path, format=fmt)
 
@@ -268,6 +271,10 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
     if not os.path.exists(path):
         raise SceneError(f"scan {path!r} does not exist")
     low = path.lower()
+    if low.endswith(".img") and shape is None and dtype is None:  # the voxels of a NIfTI pair (SPM's .hdr/.img)
+        header = next((h for h in (path[:-4] + ".hdr", path[:-4] + ".HDR") if os.path.isfile(h)), None)
+        if header is not None:
+            path, low = header, header.lower()
     if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + (".npy", ".vol")):  # formats with their own layout
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
                                    ("byte_order", byte_order != "little"), ("offset", bool(offset))) if v]
@@ -283,7 +290,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             img = sitk.ReadImage(path)
         except RuntimeError as exc:
             said = str(exc).strip().splitlines()[-1]
-            if low.endswith((".nii", ".nii.gz")) and "orthonormal" in said:  # a sheared affine
+            if low.endswith(NIFTI_EXTENSIONS) and "orthonormal" in said:  # a sheared affine
                 scan = _read_nifti_sheared(path, said)
                 if spacing is not None:
                     raise SceneError(f"scan {path!r} carries its own voxel spacing; 'spacing' is for .npy, .vol "
@@ -291,7 +298,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                 return scan
             raise SceneError(f"scan {path!r} could not be read: {said}") from None
         scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS if low.endswith(e)).lstrip("."))
-        if low.endswith((".nii", ".nii.gz")):
+        if low.endswith(NIFTI_EXTENSIONS):
             # ITK takes the qform where the sform's code is not 'scanner' (aligned, Talairach, MNI) and both
             # are set; nibabel, FSL and SPM take the sform: the affine the README and the Scan promise
             affine = _nifti_affine(path)
