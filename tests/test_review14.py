@@ -5,6 +5,8 @@ now, with the numbers measured."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from rcq.cli import main
@@ -128,3 +130,55 @@ def test_an_spm_nifti_pair_hdr_img_is_read_as_nifti(tmp_path, capsys):
             capsys.readouterr().err
     raw = read_scan(str(tmp_path / "wT1.img"), shape=(8, 9, 10), dtype="int16")  # the voxels alone
     assert raw.format == "raw" and raw.data.shape == (10, 9, 8)
+
+
+def _demo_tf_scene(folder):
+    """The demo scene copied into ``folder`` with its TF in ``tf.json`` beside it (tf="tf.json")."""
+    import json
+    import re
+
+    import rcq.scenes
+
+    text = open(rcq.scenes.path("demo.xml"), encoding="utf-8").read()
+    points = re.search(r'name="tf_points" value="([^"]*)"', text).group(1)
+    rows = [[float(v) for v in row.split()] for row in points.split(";")]
+    text = re.sub(r'<string name="tf" value="linear"/>\s*<string name="tf_points" value="[^"]*"/>',
+                  '<string name="tf" value="tf.json"/>', text)
+    text = text.replace('value="data/', f'value="{os.path.dirname(rcq.scenes.path("demo.xml"))}/data/')
+    (folder / "demo.xml").write_text(text, encoding="utf-8")
+    (folder / "tf.json").write_text(json.dumps({"type": "linear", "points": rows}), encoding="utf-8")
+    return str(folder / "demo.xml")
+
+
+def test_fit_keeps_the_scenes_own_tf_file_and_one_fits_views(tmp_path, capsys):
+    """A user keeps their scene's TF in ``tf.json`` beside ``scene.xml`` (tf="tf.json") and fits it with
+    ``rcq fit scene.xml target.exr -o .`` (the scene's folder): the fit wrote its own tf.json over the
+    scene's, so the next render of the scene used the fitted TF and the original was gone, without a word.
+    Now an -o whose files would replace an input (the scene, a file it loads, a target, the poses) is
+    refused before fitting. And a fit of one view into a folder that held a fit of two left before_1.png,
+    after_1.png and target_1.png of the earlier fit beside this one's: now they are removed, and said."""
+    import json
+
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    scene = _demo_tf_scene(folder)
+    original = (folder / "tf.json").read_text()
+    tgt = str(tmp_path / "target.exr")
+    assert main(["render", scene, "-o", tgt, "-D", "res=16", "--spp", "2", "-q"]) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    rc = main(["fit", scene, tgt, "-o", str(folder), "-D", "res=16", "--iterations", "1", "-q"])
+    assert rc == 2 and "would overwrite the fit's input" in capsys.readouterr().err
+    assert (folder / "tf.json").read_text() == original
+
+    out = tmp_path / "fit"
+    poses = tmp_path / "poses.json"
+    pose = {"origin": [2.6, 1.6, 3.2], "target": [0, 0, 0], "up": [0, 1, 0], "fov": 32}
+    poses.write_text(json.dumps([pose, dict(pose, origin=[-2.6, 1.6, 3.2])]))
+    assert main(["fit", scene, tgt, tgt, "--poses", str(poses), "-o", str(out), "-D", "res=16",
+                 "--iterations", "1", "-q"]) == 0, capsys.readouterr().err
+    assert (out / "after_1.png").is_file()
+    capsys.readouterr()
+    assert main(["fit", scene, tgt, "-o", str(out), "-D", "res=16", "--iterations", "1", "-q"]) == 0
+    err = capsys.readouterr().err
+    assert not any((out / f"{k}_1.png").exists() for k in ("before", "after", "target")), sorted(os.listdir(out))
+    assert (out / "after_0.png").is_file() and "removed after_1.png, before_1.png, target_1.png" in err, err

@@ -492,6 +492,47 @@ def tf_plot(curves: dict, path: str, title: str = "transfer function") -> None:
     _save(fig, path)
 
 
+_VIEW_FILE = r"^(before|after|target)_(\d+)\.png$"
+
+
+def _check_outputs(output: str, scene_path: str, defines: dict, target_paths, poses, raycast_options) -> None:
+    """Refuse an ``output`` folder where the fit's files would replace one of its inputs: the scene, a file it
+    loads (a ``tf.json`` beside it, its grid), a target image, the poses file or a ``--raycast tf=`` file."""
+    from rcq.io.scene import scene_files
+
+    names = ["tf.json", "tf.png", "loss.png", "fit.json"] + [f"{k}_{i}.png" for i in range(len(target_paths))
+                                                            for k in ("before", "after", "target")]
+    inputs = [scene_path, *scene_files(scene_path, defines), *target_paths, *([poses] if poses else [])]
+    tf = (raycast_options or {}).get("tf")
+    if isinstance(tf, str) and tf.endswith(".json"):
+        inputs.append(tf)
+    ours = {os.path.realpath(os.path.join(output, n)): n for n in names}
+    hit = [(p, ours[os.path.realpath(p)]) for p in inputs if os.path.realpath(p) in ours]
+    if hit:
+        raise OptionError(f"fit: -o {output!r} would overwrite the fit's input {hit[0][0]!r} with its {hit[0][1]}; "
+                          "give -o another folder")
+
+
+def _remove_earlier_views(output: str, views: int, keep) -> None:
+    """An earlier fit in ``output`` (its ``fit.json``) with more views left ``before_N.png``, ``after_N.png`` and
+    ``target_N.png`` beyond this fit's views: removed, and said, so that the folder holds one fit's images."""
+    import re
+    import warnings
+
+    if not os.path.isfile(os.path.join(output, "fit.json")):
+        return
+    keep = {os.path.realpath(p) for p in keep}  # the user's own targets stay, whatever their names
+    stale = sorted(n for n in os.listdir(output)
+                   if (m := re.match(_VIEW_FILE, n)) and int(m.group(2)) >= views
+                   and os.path.isfile(os.path.join(output, n))
+                   and os.path.realpath(os.path.join(output, n)) not in keep)
+    for n in stale:
+        os.remove(os.path.join(output, n))
+    if stale:
+        warnings.warn(f"fit: removed {', '.join(stale)} of an earlier fit in {output!r} (it had more views than "
+                      f"this fit's {views})", stacklevel=2)
+
+
 def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = None, defines: dict | None = None,
             raycast_options: dict | None = None, parts=("color", "alpha"), iterations: int = 100,
             lr: float = 0.02, spp: int = 1, entries: int | None = None, start="flat", progress=None) -> dict:
@@ -538,6 +579,7 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
     else:
         sensors = list(scene.sensors())
     targets = read_targets(target_paths, sensors)
+    _check_outputs(output, scene_path, defines or {}, target_paths, poses, raycast_options)
     if entries is not None:
         integ.set_options(tf_points="; ".join(" ".join(f"{x:.9g}" for x in row)
                                               for row in resample_tf(integ.options.tf.points, entries)))
@@ -558,6 +600,7 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
             start_pts[:, 1:4] = start[0]
         if "alpha" in parts:
             start_pts[:, 4] = start[1]
+    _remove_earlier_views(output, len(targets), target_paths)
     out = write_outputs(res, output, tf_points=fitted)
     for i, t in enumerate(targets):
         io.write_png(os.path.join(output, f"target_{i}.png"), t)
