@@ -182,3 +182,33 @@ def test_fit_keeps_the_scenes_own_tf_file_and_one_fits_views(tmp_path, capsys):
     err = capsys.readouterr().err
     assert not any((out / f"{k}_1.png").exists() for k in ("before", "after", "target")), sorted(os.listdir(out))
     assert (out / "after_0.png").is_file() and "removed after_1.png, before_1.png, target_1.png" in err, err
+
+
+def test_a_dicom_series_with_a_missing_slice_is_refused_by_name(tmp_path):
+    """A user's CT series copied from PACS with one slice lost on the way (6 axial slices 2.5 mm apart, the
+    third missing). ``rcq render series/`` rendered it: ITK stacked the 5 slices evenly at their mean
+    spacing (3.125 mm), moving the slices between the first and the last (the one after the gap, at 37.5
+    mm, drawn at 36.25), with only ITK's own multi-line 'WARNING: In .../itkImageSeriesReader.hxx ... Non uniform
+    sampling or missing slices detected'. Now the series is refused, naming the folder, both spacings and
+    the two files around the gap; the intact series reads as before."""
+    import shutil
+
+    import pytest
+    import SimpleITK as sitk
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+    from tests.scan.test_readers import write_dicom_series
+
+    img = sitk.GetImageFromArray((np.arange(6 * 5 * 4).reshape(6, 5, 4) * 10 - 500).astype(np.int16))
+    img.SetSpacing((0.5, 0.8, 2.5))
+    img.SetOrigin((10, 20, 30))
+    whole, gap = str(tmp_path / "whole"), str(tmp_path / "gap")
+    write_dicom_series(img, whole)
+    scan = read_scan(whole)
+    assert scan.data.shape == (6, 5, 4) and np.isclose(scan.spacing[2], 2.5)
+    shutil.copytree(whole, gap)
+    os.remove(os.path.join(gap, "slice0002.dcm"))
+    with pytest.raises(SceneError, match=r"not evenly spaced \(2.5 mm apart, but 5 mm between slices 2 and 3 .*"
+                                         r"slice0001.dcm and slice0003.dcm"):
+        read_scan(gap)

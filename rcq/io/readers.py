@@ -207,8 +207,45 @@ def _read_dicom_series(folder: str) -> Scan:
         # the series with most slices, as viewers pick by default
         series = sorted(series, key=lambda s: -len(reader.GetGDCMSeriesFileNames(folder, s)))
     files = reader.GetGDCMSeriesFileNames(folder, series[0])
+    _check_slice_spacing(folder, files)
     reader.SetFileNames(files)
     return _from_sitk(reader.Execute(), folder, "dicom")
+
+
+def _check_slice_spacing(folder: str, files) -> None:
+    """Refuse a series whose slices are not evenly spaced along their normal (a slice missing, or unreadable
+    and left out by GDCM; two at one position): ITK would stack them evenly at the mean spacing, every slice
+    beyond the gap moved, with a warning of its own in its own format."""
+    import SimpleITK as sitk
+
+    if len(files) < 3:
+        return
+    positions, normal = [], None
+    for f in files:
+        r = sitk.ImageFileReader()
+        r.SetFileName(f)
+        try:
+            r.ReadImageInformation()
+            pos = [float(v) for v in r.GetMetaData("0020|0032").split("\\")]
+            if normal is None:
+                o = [float(v) for v in r.GetMetaData("0020|0037").split("\\")]
+                normal = np.cross(o[:3], o[3:6])
+        except RuntimeError:  # no position or orientation tags: ITK's reading stands
+            return
+        positions.append(float(np.dot(pos, normal)))
+    steps = np.abs(np.diff(positions))
+    where = lambda i: (f"slices {i + 1} and {i + 2} in position order ({os.path.basename(files[i])} and "  # noqa: E731
+                       f"{os.path.basename(files[i + 1])})")
+    if steps.min() <= 1e-6 * max(float(steps.max()), 1e-30):
+        raise SceneError(f"DICOM series in {folder!r}: {where(int(np.argmin(steps)))} lie at the same position: "
+                         "a slice repeated (or two series with one ID); remove the copies")
+    worst = int(np.argmax(steps))
+    if steps[worst] > 1.01 * steps.min():
+        raise SceneError(
+            f"DICOM series in {folder!r}: its {len(files)} slices are not evenly spaced ({steps.min():.4g} mm "
+            f"apart, but {steps[worst]:.4g} mm between {where(worst)}): a slice missing or unreadable; stacked "
+            "evenly, every slice beyond would be misplaced. Complete the "
+            "series, or resample it to even spacing first")
 
 
 def _plain(data: np.ndarray, source: str, fmt: str, spacing) -> Scan:
