@@ -212,3 +212,32 @@ def test_a_dicom_series_with_a_missing_slice_is_refused_by_name(tmp_path):
     with pytest.raises(SceneError, match=r"not evenly spaced \(2.5 mm apart, but 5 mm between slices 2 and 3 .*"
                                          r"slice0001.dcm and slice0003.dcm"):
         read_scan(gap)
+
+
+def test_a_nrrd_or_metaimage_header_that_lies_about_its_size_is_refused(tmp_path):
+    """A user writes the header of their microscope's raw stack by hand (NRRD, and a MetaImage .mha), with
+    one slice too few in ``sizes`` / ``DimSize`` (2 3 3 for 2 x 3 x 4 int16 voxels). ``rcq render`` read
+    the first 18 voxels and rendered a stack one slice short, silently; a MetaImage cut short (10 bytes of
+    48) was refused as 'could not be read: Reason: No such file or directory', though the file was there.
+    Now an uncompressed file whose voxels fill more than its header says is refused with both sizes, and
+    one whose voxels fall short says the header's size and the bytes there: truncated, or its data file
+    missing or short. Correct files read as before."""
+    import pytest
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    vox = np.arange(24, dtype=">i2").tobytes()
+    nrrd = "NRRD0004\ntype: short\ndimension: 3\nsizes: 2 3 {z}\nendian: big\nencoding: raw\nspacings: 1 1 2\n\n"
+    mha = "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = True\nDimSize = 2 3 {z}\n" \
+          "ElementType = MET_SHORT\nElementDataFile = LOCAL\n"
+    for ext, head in ((".nrrd", nrrd), (".mha", mha)):
+        good, lying, short = (tmp_path / f"{n}{ext}" for n in ("good", "lying", "short"))
+        good.write_bytes(head.format(z=4).encode() + vox)
+        lying.write_bytes(head.format(z=3).encode() + vox)
+        short.write_bytes(head.format(z=4).encode() + vox[:10])
+        np.testing.assert_array_equal(read_scan(str(good)).data.ravel(), np.arange(24))
+        with pytest.raises(SceneError, match=r"describes 2x3x3 voxels \(36 bytes\), but .* holds 48 bytes"):
+            read_scan(str(lying))
+        with pytest.raises(SceneError, match=r"describes 2x3x4 voxels \(48 bytes\) but .* holds 10 bytes.*truncated"):
+            read_scan(str(short))

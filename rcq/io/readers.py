@@ -196,6 +196,100 @@ def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
                 direction=affine[:3, :3] / spacing[None, :], source=path, format=fmt)
 
 
+def _data_layout(path: str):
+    """Where an uncompressed NRRD's or MetaImage's voxels lie: (data file, bytes before them), read from the
+    header; None where they are compressed, split over several files, or placed by a skip this does not follow."""
+    low = path.lower()
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return None
+    fields, end = {}, None
+    if low.endswith((".nrrd", ".nhdr")):
+        pos = 0
+        for line in head.split(b"\n"):
+            pos += len(line) + 1
+            text = line.decode("utf-8", "replace").strip()
+            if not text:  # the blank line that ends an attached header
+                end = pos
+                break
+            key, sep, value = text.partition(":")
+            if sep and not text.startswith("#"):
+                fields[key.strip().lower()] = value.lstrip("=").strip()
+        if fields.get("encoding", "").lower() != "raw" or "line skip" in fields or "lineskip" in fields:
+            return None
+        skip = int(fields.get("byte skip", fields.get("byteskip", "0")) or 0)
+        data = fields.get("data file", fields.get("datafile"))
+        if skip < 0 or (data is not None and ("%" in data or data.upper().startswith("LIST"))):  # several files
+            return None
+        if data is None:
+            return (path, end + skip) if end is not None else None
+        return os.path.join(folder, data), skip
+    pos = 0
+    for line in head.split(b"\n"):
+        pos += len(line) + 1
+        key, sep, value = line.decode("utf-8", "replace").partition("=")
+        if not sep:
+            continue
+        key, value = key.strip().lower(), value.strip()
+        fields[key] = value
+        if key == "elementdatafile":
+            end = pos
+            break
+    data = fields.get("elementdatafile")
+    if end is None or data is None or fields.get("compresseddata", "false").lower() == "true" \
+            or int(fields.get("headersize", "0") or 0) != 0 or data.upper().startswith("LIST") or "%" in data:
+        return None
+    return (path, end) if data.upper() == "LOCAL" else (os.path.join(folder, data), 0)
+
+
+def _voxel_bytes(size, components: int, pixel_id: int) -> int:
+    """Bytes of ``size`` voxels of ITK's pixel type ``pixel_id``."""
+    import SimpleITK as sitk
+
+    probe = sitk.GetArrayFromImage(sitk.Image([1] * len(size), pixel_id, components))
+    return int(np.prod(size)) * int(components if probe.ndim > len(size) else 1) * probe.dtype.itemsize
+
+
+def _check_data_size(path: str, size, components: int, pixel_id: int) -> None:
+    """Refuse an uncompressed NRRD or MetaImage whose voxels fill more than its header's sizes say (ITK reads
+    the first ones, silently: a header that lies about the size, e.g. a slice count too small)."""
+    layout = _data_layout(path)
+    if layout is None or not os.path.isfile(layout[0]):
+        return
+    need = _voxel_bytes(size, components, pixel_id)
+    have = os.path.getsize(layout[0]) - layout[1]
+    if have > need:
+        dims = "x".join(str(v) for v in size)
+        raise SceneError(f"scan {path!r}: its header describes {dims} voxels ({need} bytes), but "
+                         f"{layout[0]!r} holds {have} bytes of voxels: a header that lies about the size (the "
+                         "sizes, the type or the byte skip); fix the header")
+
+
+def _unreadable(path: str, said: str) -> str:
+    """The message for a file ITK could not read: what its header describes where that much is readable."""
+    import SimpleITK as sitk
+
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(path)
+    try:
+        reader.ReadImageInformation()
+    except RuntimeError:
+        return f"scan {path!r} could not be read: {said}"
+    size = reader.GetSize()
+    need = _voxel_bytes(size, reader.GetNumberOfComponents(), reader.GetPixelID())
+    layout = _data_layout(path)
+    where = ""
+    if layout is not None:
+        where = (f"; {layout[0]!r} does not exist" if not os.path.isfile(layout[0]) else
+                 f"; {layout[0]!r} holds {os.path.getsize(layout[0]) - layout[1]} bytes of voxels")
+    return (f"scan {path!r} could not be read: its header describes {'x'.join(map(str, size))} voxels ({need} "
+            f"bytes) but they could not be read{where}: the file is truncated, or its data file missing or short "
+            f"(ITK: {said})")
+
+
 def _read_dicom_series(folder: str) -> Scan:
     import SimpleITK as sitk
 
@@ -333,7 +427,9 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                     raise SceneError(f"scan {path!r} carries its own voxel spacing; 'spacing' is for .npy, .vol "
                                      "and raw files") from None
                 return scan
-            raise SceneError(f"scan {path!r} could not be read: {said}") from None
+            raise SceneError(_unreadable(path, said)) from None
+        if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
+            _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
         scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS if low.endswith(e)).lstrip("."))
         if low.endswith(NIFTI_EXTENSIONS):
             # ITK takes the qform where the sform's code is not 'scanner' (aligned, Talairach, MNI) and both
