@@ -241,3 +241,27 @@ def test_a_nrrd_or_metaimage_header_that_lies_about_its_size_is_refused(tmp_path
             read_scan(str(lying))
         with pytest.raises(SceneError, match=r"describes 2x3x4 voxels \(48 bytes\) but .* holds 10 bytes.*truncated"):
             read_scan(str(short))
+
+
+def test_one_dicom_slice_given_reads_its_series(tmp_path, capsys):
+    """A user points rcq at one file of their series, as a viewer lets them (``rcq render
+    series/slice0003.dcm -o ct.png``): it said "scene file 'series/slice0003.dcm' is not valid XML: not
+    well-formed", and ``rcq scene`` "not a known format ... give its shape and dtype": neither says to
+    give the folder. Now a ``.dcm`` (or ``.ima``) file reads the series of its folder that holds it: the
+    same scan as the folder (6 slices, 2.5 mm), rendered."""
+    import SimpleITK as sitk
+
+    from rcq.io.readers import read_scan
+    from tests.scan.test_readers import write_dicom_series
+
+    img = sitk.GetImageFromArray((np.arange(6 * 5 * 4).reshape(6, 5, 4) * 10 - 500).astype(np.int16))
+    img.SetSpacing((0.5, 0.8, 2.5))
+    folder = str(tmp_path / "series")
+    write_dicom_series(img, folder)
+    one = os.path.join(folder, "slice0003.dcm")
+    whole, single = read_scan(folder), read_scan(one)
+    np.testing.assert_array_equal(single.data, whole.data)
+    np.testing.assert_allclose(single.affine, whole.affine)
+    assert single.data.shape == (6, 5, 4)
+    assert main(["render", one, "-o", str(tmp_path / "ct.png"), "--res", "16"]) == 0, capsys.readouterr().err
+    assert main(["scene", one, "-o", str(tmp_path / "s" / "ct.xml")]) == 0, capsys.readouterr().err

@@ -16,6 +16,8 @@ Formats, by extension (a folder is a DICOM series):
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
 a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       sorted by position; rescale applied)
+``.dcm``, ``.ima``    one slice of a DICOM series: the series in its folder
+                      that holds it
 ``.npy``              NumPy, indexed ``[x, y, z]`` like nibabel's arrays;
                       ``spacing`` (default 1 mm), origin 0, axes along RAS
 ``.vol``              Mitsuba's grid (channel 0); ``spacing`` as for ``.npy``
@@ -48,7 +50,9 @@ LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0])
 #: NIfTI files, and NIfTI-1 (or Analyze 7.5) pairs: a ``.hdr`` header with its voxels in the ``.img`` beside it
 NIFTI_EXTENSIONS = (".nii", ".nii.gz", ".hdr")
 SITK_EXTENSIONS = NIFTI_EXTENSIONS + (".nrrd", ".nhdr", ".mha", ".mhd")
-SCAN_EXTENSIONS = SITK_EXTENSIONS + (".npy", ".vol", ".raw", ".img", ".bin", ".dat")
+#: one slice of a DICOM series: its whole series is read (the folder's series that holds it)
+DICOM_EXTENSIONS = (".dcm", ".ima")
+SCAN_EXTENSIONS = SITK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol", ".raw", ".img", ".bin", ".dat")
 
 
 @dataclass
@@ -290,13 +294,22 @@ def _unreadable(path: str, said: str) -> str:
             f"(ITK: {said})")
 
 
-def _read_dicom_series(folder: str) -> Scan:
+def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
+    """The DICOM series in ``folder``: the one holding the file ``member`` where given (a slice the user
+    named), else the one with most slices."""
     import SimpleITK as sitk
 
     reader = sitk.ImageSeriesReader()
     series = reader.GetGDCMSeriesIDs(folder)
     if not series:
+        if member is not None:
+            raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)")
         raise SceneError(f"folder {folder!r} holds no DICOM series")
+    if member is not None:
+        mine = os.path.realpath(member)
+        series = [s for s in series if mine in map(os.path.realpath, reader.GetGDCMSeriesFileNames(folder, s))]
+        if not series:
+            raise SceneError(f"scan {member!r}: GDCM finds no series holding this file in its folder")
     if len(series) > 1:
         # the series with most slices, as viewers pick by default
         series = sorted(series, key=lambda s: -len(reader.GetGDCMSeriesFileNames(folder, s)))
@@ -406,7 +419,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         header = next((h for h in (path[:-4] + ".hdr", path[:-4] + ".HDR") if os.path.isfile(h)), None)
         if header is not None:
             path, low = header, header.lower()
-    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + (".npy", ".vol")):  # formats with their own layout
+    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol")):  # own layout
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
                                    ("byte_order", byte_order != "little"), ("offset", bool(offset))) if v]
         if raw_only:
@@ -414,6 +427,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                              "describe raw files")
     if os.path.isdir(path):
         scan = _read_dicom_series(path)
+    elif low.endswith(DICOM_EXTENSIONS):
+        scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path)
     elif low.endswith(SITK_EXTENSIONS):
         import SimpleITK as sitk
 
