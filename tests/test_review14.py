@@ -265,3 +265,24 @@ def test_one_dicom_slice_given_reads_its_series(tmp_path, capsys):
     assert single.data.shape == (6, 5, 4)
     assert main(["render", one, "-o", str(tmp_path / "ct.png"), "--res", "16"]) == 0, capsys.readouterr().err
     assert main(["scene", one, "-o", str(tmp_path / "s" / "ct.xml")]) == 0, capsys.readouterr().err
+
+
+def test_a_scans_scene_resized_with_d_res_keeps_its_square_image(tmp_path, capsys):
+    """``rcq scene ct.nrrd -o mine/ct.xml`` (384 x 384 by default), then ``rcq render mine/ct.xml -o ct.png -D
+    res=64`` to preview it small, as the bundled scenes are: the image was 384 x 64, a strip across the
+    middle of the volume (the film's width kept its own default of 384, and Mitsuba's fov is horizontal),
+    with no word. Now the scene's width defaults to ``$res``: 64 x 64, the whole volume framed; ``-D
+    width=`` still sets a wide image."""
+    import SimpleITK as sitk
+
+    from rcq.io.images import read_exr
+
+    img = sitk.GetImageFromArray(np.full((4, 4, 4), 1000, np.int16))
+    path = str(tmp_path / "ct.nrrd")
+    sitk.WriteImage(img, path)
+    xml = str(tmp_path / "mine" / "ct.xml")
+    assert main(["scene", path, "-o", xml]) == 0
+    for extra, size in ((["-D", "res=24"], (24, 24)), (["-D", "res=24", "-D", "width=40"], (24, 40))):
+        out = str(tmp_path / f"ct{size[1]}.exr")
+        assert main(["render", xml, "-o", out, *extra]) == 0, capsys.readouterr().err
+        assert read_exr(out).shape[:2] == size

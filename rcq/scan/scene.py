@@ -91,7 +91,7 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
         light = (f'\n    <emitter type="directional">\n        <vector name="direction" '
                  f'value="{_vec(s.light_direction or light_direction(origin, target, up))}"/>\n'
                  f'        <rgb name="irradiance" value="{s.light:g}"/>\n    </emitter>')
-    width = s.width or s.res
+    width = s.width or "$res"  # square unless a width is given: -D res=N resizes the whole image
     note = f"<!-- {escape(comment).replace('--', '- -')} -->\n" if comment else ""
     return f"""{note}<scene version="3.0.0">
     <default name="spp" value="{s.spp}"/>
