@@ -281,7 +281,10 @@ def _unreadable(path: str, said: str) -> str:
     try:
         reader.ReadImageInformation()
     except RuntimeError:
-        return f"scan {path!r} could not be read: {said}"
+        from rcq.io.scene import not_xml_hint
+
+        hint = not_xml_hint(path)  # e.g. a .nii that is gzip-compressed (a .nii.gz renamed)
+        return f"scan {path!r} could not be read{hint or ': ' + said}"
     size = reader.GetSize()
     need = _voxel_bytes(size, reader.GetNumberOfComponents(), reader.GetPixelID())
     layout = _data_layout(path)
@@ -373,6 +376,11 @@ def _read_vol(path: str) -> np.ndarray:
 
 def _read_raw(path: str, shape, dtype, byte_order: str, offset: int) -> np.ndarray:
     if shape is None or dtype is None:
+        from rcq.io.scene import not_xml_hint
+
+        hint = not_xml_hint(path)
+        if hint:
+            raise SceneError(f"scan {path!r}: not a known format{hint}")
         raise SceneError(f"scan {path!r}: not a known format ({', '.join(SCAN_EXTENSIONS)} or a DICOM folder); "
                          "to read it as raw voxels give its shape (X, Y, Z) and dtype (e.g. --shape 256,256,128 "
                          "--dtype int16)")

@@ -31,6 +31,36 @@ def _unwrap(exc: Exception) -> Exception:
     return exc
 
 
+#: the first bytes of files that are not scenes, and what to do with them
+_MAGIC = ((b"II*\x00", "a TIFF image", "rcq does not read TIFF: write the stack as NRRD or NIfTI with its voxel "
+           "spacing (e.g. SimpleITK.WriteImage) or as .npy (rcq render stack.npy --spacing X,Y,Z)"),
+          (b"MM\x00*", "a TIFF image", "rcq does not read TIFF: write the stack as NRRD or NIfTI with its voxel "
+           "spacing (e.g. SimpleITK.WriteImage) or as .npy (rcq render stack.npy --spacing X,Y,Z)"),
+          (b"\x89PNG", "a PNG image", "rcq renders XML scenes and 3D scans, not 2D images"),
+          (b"\xff\xd8\xff", "a JPEG image", "rcq renders XML scenes and 3D scans, not 2D images"),
+          (b"\x1f\x8b", "gzip-compressed", "name it by what it holds (e.g. scan.nii.gz) or decompress it"),
+          (b"\x93NUMPY", "a NumPy array", "name it .npy"),
+          (b"NRRD", "a NRRD file", "name it .nrrd"),
+          (b"\x5c\x01\x00\x00", "a NIfTI-1 header", "name it .nii"),
+          (b"VOL\x03", "a Mitsuba .vol grid", "name it .vol"))
+
+
+def not_xml_hint(path: str) -> str:
+    """``": it is ...; ..."`` where the first bytes of ``path`` say what it is (an image, a scan misnamed), else
+    ``""``: the end of a message for a file given as a scene that is not XML."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(132)
+    except OSError:
+        return ""
+    if head[128:132] == b"DICM":
+        return "; it is a DICOM file: name it .dcm, or give the folder that holds its series"
+    for magic, what, todo in _MAGIC:
+        if head.startswith(magic):
+            return f"; it is {what}: {todo}"
+    return ""
+
+
 def volume_files(path: str, defaults: dict) -> list[str]:
     """The ``.vol`` files a scene names (``<string name="filename">`` inside a
     ``<volume>``), with ``$name`` filled from ``defaults`` and the file's
@@ -41,7 +71,7 @@ def volume_files(path: str, defaults: dict) -> list[str]:
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
-        raise SceneError(f"scene file {path!r} is not valid XML: {exc}") from None
+        raise SceneError(f"scene file {path!r} is not valid XML: {exc}{not_xml_hint(path)}") from None
     values = {d.get("name"): d.get("value") for d in root.iter("default")}
     values.update({k: str(v) for k, v in defaults.items()})
     out = []
@@ -63,7 +93,7 @@ def _root(path: str):
     try:
         return ET.parse(path).getroot()
     except ET.ParseError as exc:
-        raise SceneError(f"scene file {path!r} is not valid XML: {exc}") from None
+        raise SceneError(f"scene file {path!r} is not valid XML: {exc}{not_xml_hint(path)}") from None
 
 
 def scene_defaults(path: str) -> dict:
