@@ -108,7 +108,12 @@ def _prepare(folder: str, quiet: bool) -> None:
             made_with = fh.read().strip()
     except OSError:
         made_with = None
-    if made_with != current:  # grids of an older generator (or of unknown origin)
+    if made_with != current:  # grids of an older generator
+        theirs = [f"{g}.vol" for g in GRIDS if os.path.isfile(os.path.join(data, f"{g}.vol"))]
+        if made_with is None and theirs:  # no stamp: not rcq's grids (a user's own data/fog.vol): never removed
+            raise SceneError(f"{data!r} holds {', '.join(theirs)}, which rcq did not write there (no {stamp!r}); "
+                             "the bundled scenes would replace them with their own grids: move them, or give "
+                             "another folder (rcq scenes -o DIR, $RCQ_SCENES)")
         for grid in GRIDS:
             with contextlib.suppress(FileNotFoundError):
                 os.remove(os.path.join(data, f"{grid}.vol"))

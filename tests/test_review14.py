@@ -317,3 +317,23 @@ def test_a_file_rcq_does_not_read_says_what_it_is_and_what_to_do(tmp_path, capsy
             assert main(cmd) == 2
             err = capsys.readouterr().err
             assert said in err and err.count("\n") == 1, (cmd, err)
+
+
+def test_rcq_scenes_into_a_users_folder_keeps_their_grids(tmp_path, capsys):
+    """A user's project folder holds their own simulation's grid, ``work/data/fog.vol`` (for their smoke.xml); they
+    run ``rcq scenes -o work`` to have the examples beside it. rcq deleted their ``data/fog.vol`` (a folder
+    without rcq's ``data/.key`` was taken for grids of an older generator) and wrote its own fog grid under
+    that name, without a word: their scene then rendered rcq's fog. Now a grid rcq did not write is never
+    removed: the command is refused, naming the file and what to do, and the folder is as it was."""
+    from rcq.io.volfile import write_vol
+
+    work = tmp_path / "work"
+    (work / "data").mkdir(parents=True)
+    write_vol(str(work / "data" / "fog.vol"), np.full((3, 3, 3), 7.0, np.float32))
+    theirs = (work / "data" / "fog.vol").read_bytes()
+    assert main(["scenes", "-o", str(work)]) == 2
+    err = capsys.readouterr().err
+    assert "holds fog.vol, which rcq did not write there" in err and err.count("\n") == 1, err
+    assert (work / "data" / "fog.vol").read_bytes() == theirs
+    assert main(["scenes", "-o", str(tmp_path / "fresh")]) == 0  # an empty folder, or rcq's own, as before
+    assert main(["scenes", "-o", str(tmp_path / "fresh")]) == 0
