@@ -337,3 +337,27 @@ def test_rcq_scenes_into_a_users_folder_keeps_their_grids(tmp_path, capsys):
     assert (work / "data" / "fog.vol").read_bytes() == theirs
     assert main(["scenes", "-o", str(tmp_path / "fresh")]) == 0  # an empty folder, or rcq's own, as before
     assert main(["scenes", "-o", str(tmp_path / "fresh")]) == 0
+
+
+def test_a_raw_dtype_that_names_its_byte_order_is_read_in_it(tmp_path, capsys):
+    """A user reads their big-endian raw CT (int16, 4 x 4 x 4, values 0, 10, 20, ...) with ``--dtype '>i2'``,
+    NumPy's own way of saying big-endian int16, and no ``--byte-order``: the voxels were read little-endian
+    (0, 2560, 5120, ...: every value byte-swapped), silently, since the default byte order replaced the
+    dtype's. Now the dtype's own order holds unless --byte-order is given; the two disagreeing are refused
+    by name."""
+    import pytest
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    path = str(tmp_path / "ct.raw")
+    (np.arange(64) * 10).astype(">i2").tofile(path)
+    for kw in ({"dtype": ">i2"}, {"dtype": "int16", "byte_order": "big"}, {"dtype": ">i2", "byte_order": "big"}):
+        np.testing.assert_array_equal(read_scan(path, shape=(4, 4, 4), **kw).data.ravel(), np.arange(64) * 10)
+    with pytest.raises(SceneError, match="'>i2' is big-endian but 'byte_order' says 'little'"):
+        read_scan(path, shape=(4, 4, 4), dtype=">i2", byte_order="little")
+    little = str(tmp_path / "le.raw")
+    (np.arange(64) * 10).astype("<i2").tofile(little)
+    np.testing.assert_array_equal(read_scan(little, shape=(4, 4, 4), dtype="int16").data.ravel(), np.arange(64) * 10)
+    assert main(["render", path, "--shape", "4,4,4", "--dtype", ">i2", "-o", str(tmp_path / "ct.png"), "--res", "8"]) \
+        == 0, capsys.readouterr().err

@@ -374,7 +374,7 @@ def _read_vol(path: str) -> np.ndarray:
     return arr[..., 0]
 
 
-def _read_raw(path: str, shape, dtype, byte_order: str, offset: int) -> np.ndarray:
+def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> np.ndarray:
     if shape is None or dtype is None:
         from rcq.io.scene import not_xml_hint
 
@@ -384,12 +384,20 @@ def _read_raw(path: str, shape, dtype, byte_order: str, offset: int) -> np.ndarr
         raise SceneError(f"scan {path!r}: not a known format ({', '.join(SCAN_EXTENSIONS)} or a DICOM folder); "
                          "to read it as raw voxels give its shape (X, Y, Z) and dtype (e.g. --shape 256,256,128 "
                          "--dtype int16)")
-    if byte_order not in ("little", "big"):
+    if byte_order not in (None, "little", "big"):
         raise SceneError(f"raw: 'byte_order' must be 'little' or 'big' (got {byte_order!r})")
     try:
-        dt = np.dtype(dtype).newbyteorder("<" if byte_order == "little" else ">")
+        dt = np.dtype(dtype)
     except TypeError:
         raise SceneError(f"raw: 'dtype' {dtype!r} is not a NumPy dtype (e.g. uint8, int16, float32)") from None
+    # a dtype may name its own order (NumPy's '>i2', '<f4'): kept, unless byte_order says the other
+    own = {">": "big", "<": "little"}.get(str(dtype).strip()[:1]) if isinstance(dtype, str) else None
+    if own is None and isinstance(dtype, np.dtype) and dtype.byteorder in "<>":
+        own = "big" if dtype.byteorder == ">" else "little"
+    if own is not None and byte_order is not None and own != byte_order and dt.itemsize > 1:
+        raise SceneError(f"raw: 'dtype' {dtype!r} is {own}-endian but 'byte_order' says {byte_order!r}; give one")
+    order = byte_order or own or "little"
+    dt = dt.newbyteorder("<" if order == "little" else ">")
     x, y, z = (int(s) for s in shape)
     if min(x, y, z) < 1 or int(offset) < 0:
         raise SceneError(f"raw: 'shape' must be three positive voxel counts and 'offset' a byte count >= 0 "
@@ -408,7 +416,7 @@ def is_scan(path: str) -> bool:
     return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS)
 
 
-def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: str = "little",
+def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: str | None = None,
               offset: int = 0) -> Scan:
     """Read a scan (see the module docstring for the formats and the frame).
 
@@ -418,7 +426,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             geometry (``.npy``, ``.vol``, raw); refused for the others, whose
             files carry their own.
         shape, dtype, byte_order, offset: raw files only: (X, Y, Z), a NumPy
-            dtype name, ``little`` or ``big``, bytes to skip.
+            dtype name, ``little`` or ``big`` (default: the dtype's own, as in
+            ``>i2``, else little), bytes to skip.
     """
     if not os.path.exists(path):
         raise SceneError(f"scan {path!r} does not exist")
@@ -429,7 +438,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             path, low = header, header.lower()
     if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol")):  # own layout
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
-                                   ("byte_order", byte_order != "little"), ("offset", bool(offset))) if v]
+                                   ("byte_order", byte_order is not None), ("offset", bool(offset))) if v]
         if raw_only:
             raise SceneError(f"scan {path!r} carries its own voxel layout; {', '.join(map(repr, raw_only))} "
                              "describe raw files")
