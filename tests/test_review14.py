@@ -317,6 +317,11 @@ def test_a_file_rcq_does_not_read_says_what_it_is_and_what_to_do(tmp_path, capsy
             assert main(cmd) == 2
             err = capsys.readouterr().err
             assert said in err and err.count("\n") == 1, (cmd, err)
+    bad = tmp_path / "bad.nrrd"  # a NRRD its reader refuses is not misnamed: ITK's reason stands
+    bad.write_bytes(b"NRRD0004\ntype: short\ndimension: 3\nsizes: 2 2 2\nencoding: raw\nspace: nowhere\n\n" + bytes(16))
+    assert main(["render", str(bad), "-o", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert "couldn't parse space" in err and "name it" not in err, err
 
 
 def test_rcq_scenes_into_a_users_folder_keeps_their_grids(tmp_path, capsys):

@@ -283,7 +283,7 @@ def _unreadable(path: str, said: str) -> str:
     except RuntimeError:
         from rcq.io.scene import not_xml_hint
 
-        hint = not_xml_hint(path)  # e.g. a .nii that is gzip-compressed (a .nii.gz renamed)
+        hint = not_xml_hint(path, misnamed=True)  # e.g. a .nii that is gzip-compressed (a .nii.gz renamed)
         return f"scan {path!r} could not be read{hint or ': ' + said}"
     size = reader.GetSize()
     need = _voxel_bytes(size, reader.GetNumberOfComponents(), reader.GetPixelID())

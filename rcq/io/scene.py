@@ -31,32 +31,34 @@ def _unwrap(exc: Exception) -> Exception:
     return exc
 
 
-#: the first bytes of files that are not scenes, and what to do with them
-_MAGIC = ((b"II*\x00", "a TIFF image", "rcq does not read TIFF: write the stack as NRRD or NIfTI with its voxel "
-           "spacing (e.g. SimpleITK.WriteImage) or as .npy (rcq render stack.npy --spacing X,Y,Z)"),
-          (b"MM\x00*", "a TIFF image", "rcq does not read TIFF: write the stack as NRRD or NIfTI with its voxel "
-           "spacing (e.g. SimpleITK.WriteImage) or as .npy (rcq render stack.npy --spacing X,Y,Z)"),
-          (b"\x89PNG", "a PNG image", "rcq renders XML scenes and 3D scans, not 2D images"),
-          (b"\xff\xd8\xff", "a JPEG image", "rcq renders XML scenes and 3D scans, not 2D images"),
-          (b"\x1f\x8b", "gzip-compressed", "name it by what it holds (e.g. scan.nii.gz) or decompress it"),
-          (b"\x93NUMPY", "a NumPy array", "name it .npy"),
-          (b"NRRD", "a NRRD file", "name it .nrrd"),
-          (b"\x5c\x01\x00\x00", "a NIfTI-1 header", "name it .nii"),
-          (b"VOL\x03", "a Mitsuba .vol grid", "name it .vol"))
+#: the first bytes of files that are not scenes, what they are, what to do, and the names they are read by
+_TIFF = "rcq does not read TIFF: write the stack as NRRD or NIfTI with its voxel spacing (e.g. SimpleITK.WriteImage) " \
+    "or as .npy (rcq render stack.npy --spacing X,Y,Z)"
+_MAGIC = ((b"II*\x00", "a TIFF image", _TIFF, (".tif", ".tiff")),
+          (b"MM\x00*", "a TIFF image", _TIFF, (".tif", ".tiff")),
+          (b"\x89PNG", "a PNG image", "rcq renders XML scenes and 3D scans, not 2D images", (".png",)),
+          (b"\xff\xd8\xff", "a JPEG image", "rcq renders XML scenes and 3D scans, not 2D images", (".jpg", ".jpeg")),
+          (b"\x1f\x8b", "gzip-compressed", "name it by what it holds (e.g. scan.nii.gz) or decompress it", (".gz",)),
+          (b"\x93NUMPY", "a NumPy array", "name it .npy", (".npy",)),
+          (b"NRRD", "a NRRD file", "name it .nrrd", (".nrrd", ".nhdr")),
+          (b"\x5c\x01\x00\x00", "a NIfTI-1 header", "name it .nii", (".nii", ".hdr")),
+          (b"VOL\x03", "a Mitsuba .vol grid", "name it .vol", (".vol",)))
 
 
-def not_xml_hint(path: str) -> str:
-    """``": it is ...; ..."`` where the first bytes of ``path`` say what it is (an image, a scan misnamed), else
-    ``""``: the end of a message for a file given as a scene that is not XML."""
+def not_xml_hint(path: str, misnamed: bool = False) -> str:
+    """``"; it is ...: ..."`` where the first bytes of ``path`` say what it is (an image, a scan misnamed), else
+    ``""``: the end of a message for a file rcq cannot read as it was given. ``misnamed``: only where its name
+    says otherwise (a file of its own format that its reader refused is not misnamed)."""
     try:
         with open(path, "rb") as fh:
             head = fh.read(132)
     except OSError:
         return ""
-    if head[128:132] == b"DICM":
+    low = path.lower()
+    if head[128:132] == b"DICM" and not (misnamed and low.endswith((".dcm", ".ima"))):
         return "; it is a DICOM file: name it .dcm, or give the folder that holds its series"
-    for magic, what, todo in _MAGIC:
-        if head.startswith(magic):
+    for magic, what, todo, named in _MAGIC:
+        if head.startswith(magic) and not (misnamed and low.endswith(named)):
             return f"; it is {what}: {todo}"
     return ""
 
