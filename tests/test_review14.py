@@ -366,3 +366,49 @@ def test_a_raw_dtype_that_names_its_byte_order_is_read_in_it(tmp_path, capsys):
     np.testing.assert_array_equal(read_scan(little, shape=(4, 4, 4), dtype="int16").data.ravel(), np.arange(64) * 10)
     assert main(["render", path, "--shape", "4,4,4", "--dtype", ">i2", "-o", str(tmp_path / "ct.png"), "--res", "8"]) \
         == 0, capsys.readouterr().err
+
+
+def _second_series(folder, description, uid):
+    """Each DICOM file in ``folder`` rewritten as a series of its own (new series UID and description)."""
+    import SimpleITK as sitk
+
+    for name in sorted(os.listdir(folder)):
+        path = os.path.join(folder, name)
+        img = sitk.ReadImage(path)
+        img.SetMetaData("0020|000e", uid)
+        img.SetMetaData("0008|103e", description)
+        img.SetMetaData("0008|0018", f"{uid}.{name[5:9]}")
+        writer = sitk.ImageFileWriter()
+        writer.KeepOriginalImageUIDOn()
+        writer.SetFileName(path)
+        writer.Execute(img)
+
+
+def test_a_dicom_folder_of_two_series_says_which_it_reads(tmp_path, capsys):
+    """A user's study folder holds two reconstructions of one CT (a soft-tissue and a bone kernel, 4 slices
+    each, as scanners export them side by side). ``rcq render study/`` rendered one of them, with no word
+    of the other or of how to choose. Now the command warns, naming each series (description, slices, a
+    file), which one it reads, and how to read the other: give one of its files (``.dcm``), which reads
+    that series."""
+    import shutil
+
+    import SimpleITK as sitk
+
+    from rcq.io.readers import read_scan
+    from tests.scan.test_readers import write_dicom_series
+
+    img = sitk.GetImageFromArray((np.arange(4 * 5 * 6).reshape(4, 5, 6) * 10).astype(np.int16))
+    soft, bone, study = (str(tmp_path / n) for n in ("soft", "bone", "study"))
+    write_dicom_series(img, soft)
+    write_dicom_series(sitk.GetImageFromArray(sitk.GetArrayFromImage(img)[::-1].copy()), bone)
+    _second_series(bone, "bone kernel", "1.2.826.0.1.3680043.2.1125.1.77")
+    os.makedirs(study)
+    for src, tag in ((soft, "s"), (bone, "b")):
+        for name in os.listdir(src):
+            shutil.copy(os.path.join(src, name), os.path.join(study, tag + name))
+    assert main(["render", study, "-o", str(tmp_path / "ct.png"), "--res", "8"]) == 0
+    err = capsys.readouterr().err
+    assert "holds 2 series (" in err and "bone kernel: 4 slices" in err and "rcq test series: 4 slices" in err, err
+    assert "give one of its files" in err, err
+    np.testing.assert_array_equal(read_scan(os.path.join(study, "bslice0000.dcm")).data, read_scan(bone).data)
+    np.testing.assert_array_equal(read_scan(os.path.join(study, "sslice0000.dcm")).data, read_scan(soft).data)

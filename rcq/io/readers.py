@@ -314,12 +314,31 @@ def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
         if not series:
             raise SceneError(f"scan {member!r}: GDCM finds no series holding this file in its folder")
     if len(series) > 1:
-        # the series with most slices, as viewers pick by default
+        # the series with most slices, as viewers pick by default; said, with how to read another
+        import warnings
+
         series = sorted(series, key=lambda s: -len(reader.GetGDCMSeriesFileNames(folder, s)))
+        listed = "; ".join(f"{_series_label(reader.GetGDCMSeriesFileNames(folder, s))}" for s in series)
+        warnings.warn(f"DICOM folder {folder!r} holds {len(series)} series ({listed}); read the first, with the most "
+                      "slices: to read another, give one of its files (rcq render FOLDER/FILE.dcm)", stacklevel=3)
     files = reader.GetGDCMSeriesFileNames(folder, series[0])
     _check_slice_spacing(folder, files)
     reader.SetFileNames(files)
     return _from_sitk(reader.Execute(), folder, "dicom")
+
+
+def _series_label(files) -> str:
+    """``"<description> (N slices, e.g. FILE)"``: a series as a user tells it from the others."""
+    import SimpleITK as sitk
+
+    r = sitk.ImageFileReader()
+    r.SetFileName(files[0])
+    try:
+        r.ReadImageInformation()
+        desc = r.GetMetaData("0008|103e").strip() if r.HasMetaDataKey("0008|103e") else ""
+    except RuntimeError:
+        desc = ""
+    return f"{desc or 'no description'}: {len(files)} slices, e.g. {os.path.basename(files[0])}"
 
 
 def _check_slice_spacing(folder: str, files) -> None:
