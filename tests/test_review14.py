@@ -412,3 +412,23 @@ def test_a_dicom_folder_of_two_series_says_which_it_reads(tmp_path, capsys):
     assert "give one of its files" in err, err
     np.testing.assert_array_equal(read_scan(os.path.join(study, "bslice0000.dcm")).data, read_scan(bone).data)
     np.testing.assert_array_equal(read_scan(os.path.join(study, "sslice0000.dcm")).data, read_scan(soft).data)
+
+
+def test_a_nifti_in_metres_or_microns_is_placed_in_millimetres(tmp_path):
+    """A NIfTI whose header says its units are metres (voxels of 0.002 x 0.003 x 0.004, origin 0.01, 0.02,
+    0.03) or microns: ITK reads it in millimetres (2 x 3 x 4 mm), and so did rcq, until nibabel's affine
+    (in the header's own units) placed NIfTI files: 0.002 mm voxels, a scene a thousand times too small.
+    Now nibabel's affine is scaled to millimetres as ITK's geometry is."""
+    import nibabel as nib
+
+    from rcq.io.readers import read_scan
+
+    affine = np.diag([0.002, 0.003, 0.004, 1.0])
+    affine[:3, 3] = [0.01, 0.02, 0.03]
+    for unit, mm in (("meter", 1000.0), ("micron", 1e-3), ("mm", 1.0)):
+        img = nib.Nifti1Image(np.ones((3, 4, 5), np.int16), affine)
+        img.header.set_xyzt_units(unit)
+        nib.save(img, str(tmp_path / f"{unit}.nii"))
+        scan = read_scan(str(tmp_path / f"{unit}.nii"))
+        np.testing.assert_allclose(scan.spacing, np.array([0.002, 0.003, 0.004]) * mm, rtol=1e-6)
+        np.testing.assert_allclose(scan.origin, np.array([0.01, 0.02, 0.03]) * mm, rtol=1e-6)

@@ -152,9 +152,14 @@ def _nifti_affine(path: str):
     try:
         import nibabel as nib
 
-        return np.asarray(nib.load(path).affine, dtype=np.float64)
+        img = nib.load(path)
+        affine = np.asarray(img.affine, dtype=np.float64)
+        unit = img.header.get_xyzt_units()[0] if hasattr(img.header, "get_xyzt_units") else "mm"
     except Exception:  # noqa: BLE001 (ITK's reading stands)
         return None
+    # in millimetres, as ITK reads them (nibabel's affine is in the header's units: metres, microns)
+    affine[:3, :] *= {"meter": 1000.0, "micron": 1e-3}.get(unit, 1.0)
+    return affine
 
 
 def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
@@ -190,7 +195,7 @@ def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
         raise SceneError(f"scan {path!r} is {arr.ndim}D; rcq renders 3D volumes")
     if arr.dtype.kind == "f":
         arr = np.where(np.isfinite(arr), arr, 0).astype(arr.dtype)
-    affine = np.asarray(img.affine, dtype=np.float64)
+    affine = _nifti_affine(path)
     spacing = np.linalg.norm(affine[:3, :3], axis=0)
     if np.any(spacing <= 0) or abs(np.linalg.det(affine[:3, :3])) <= 1e-12 * float(np.prod(spacing)):
         raise SceneError(f"scan {path!r}: its affine is singular ({affine[:3, :3].tolist()}): its voxels have no "
