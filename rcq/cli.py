@@ -232,6 +232,8 @@ def cmd_render(args) -> int:
     ext = os.path.splitext(out)[1].lower()
     if ext not in (".exr", ".png", ".jpg", ".jpeg"):
         raise OptionError(f"-o must name an .exr (a .png is written beside it), .png or .jpg file (got {out!r})")
+    if ext == ".exr":  # the PNG beside it too, before rendering: not an EXR written and its PNG refused
+        io.refuse_folder(os.path.splitext(out)[0] + ".png")
     _start(args)
     opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
     scene = load_scene_with(_scene_file(args.scene), _defines(args.define))

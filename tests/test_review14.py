@@ -432,3 +432,24 @@ def test_a_nifti_in_metres_or_microns_is_placed_in_millimetres(tmp_path):
         scan = read_scan(str(tmp_path / f"{unit}.nii"))
         np.testing.assert_allclose(scan.spacing, np.array([0.002, 0.003, 0.004]) * mm, rtol=1e-6)
         np.testing.assert_allclose(scan.origin, np.array([0.01, 0.02, 0.03]) * mm, rtol=1e-6)
+
+
+def test_a_folder_in_the_way_of_an_output_file_is_named_and_nothing_is_left(tmp_path, capsys):
+    """``rcq render scene.xml -o out/x.exr`` where ``out/x.png`` (the PNG written beside the EXR) is a folder,
+    and ``rcq scene ct.npy -o mine/ct.xml`` where ``mine/data/ct.vol`` is one: the first wrote x.exr, then
+    failed with "Is a directory: 'out/.rcq-g_5sdufz.png'" (a temporary file's name); the second failed with
+    "Is a directory: 'mine/data/ct.vol.tmp25262'" and left that temporary file (the voxels) in the user's folder.
+    Now both are refused before anything is written, naming the folder in the way, and leave nothing."""
+    out = tmp_path / "out"
+    (out / "x.png").mkdir(parents=True)
+    assert main(["render", "demo", "-D", "res=8", "-o", str(out / "x.exr")]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot write {str(out / 'x.png')!r}: a folder of that name is in the way" in err, err
+    assert sorted(os.listdir(out)) == ["x.png"]
+    np.save(tmp_path / "ct.npy", np.ones((4, 4, 4), np.float32))
+    mine = tmp_path / "mine"
+    (mine / "data" / "ct.vol").mkdir(parents=True)
+    assert main(["scene", str(tmp_path / "ct.npy"), "-o", str(mine / "ct.xml")]) == 2
+    err = capsys.readouterr().err
+    assert "ct.vol': a folder of that name is in the way" in err, err
+    assert sorted(os.listdir(mine)) == ["data"] and sorted(os.listdir(mine / "data")) == ["ct.vol"]

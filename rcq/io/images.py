@@ -16,11 +16,20 @@ import numpy as np
 from rcq.errors import RcqError
 
 
+def refuse_folder(path: str) -> None:
+    """An output file's name held by a folder: said by its own name (not by the temporary file's, which
+    renaming over the folder would name), before anything is written."""
+    if os.path.isdir(path):
+        raise RcqError(f"cannot write {path!r}: a folder of that name is in the way; remove it or give -o "
+                       "another name")
+
+
 @contextmanager
 def atomic_path(path: str, suffix: str):
     """Yield a temporary path beside ``path``; rename it over ``path`` on success."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
+    refuse_folder(path)
     fd, tmp = tempfile.mkstemp(prefix=".rcq-", suffix=suffix, dir=folder)
     os.close(fd)
     try:

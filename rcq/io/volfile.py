@@ -28,11 +28,18 @@ def write_vol(path: str, data: np.ndarray) -> None:
         raise ValueError(f"write_vol: data must be (Z, Y, X) or (Z, Y, X, C), got {arr.shape}")
     z, y, x, c = arr.shape
     header = HEADER.pack(b"VOL", 3, 1, x, y, z, c, 0, 0, 0, 1, 1, 1)
+    if os.path.isdir(path):
+        raise SceneError(f"cannot write {path!r}: a folder of that name is in the way; remove it or give -o "
+                         "another name")
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as fh:
-        fh.write(header)
-        fh.write(np.ascontiguousarray(arr).tobytes())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(header)
+            fh.write(np.ascontiguousarray(arr).tobytes())
+        os.replace(tmp, path)
+    finally:  # a failed write (disk full) leaves no stray file beside the user's
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 BYTES_PER_VOXEL = 4 * 3 + 16  # Mitsuba's grid, rcq's copy and texture (float32), a pre-classified RGBA grid

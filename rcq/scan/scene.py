@@ -151,8 +151,12 @@ def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: 
     """Write ``path`` (XML) and its data ``data/<stem>.vol`` beside it; returns the .vol's path."""
     folder = os.path.dirname(os.path.abspath(path))
     stem = os.path.splitext(os.path.basename(path))[0]
-    os.makedirs(os.path.join(folder, "data"), exist_ok=True)
     vol = os.path.join(folder, "data", f"{stem}.vol")
+    from rcq.io.images import refuse_folder
+
+    for out in (path, vol):  # both checked before either is written
+        refuse_folder(out)
+    os.makedirs(os.path.join(folder, "data"), exist_ok=True)
     write_vol(vol, scan.data.astype(np.float32))
     text = scene_xml(scan, f"data/{stem}.vol", tf, settings, comment)
     tmp = f"{path}.tmp{os.getpid()}"
