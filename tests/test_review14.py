@@ -453,3 +453,26 @@ def test_a_folder_in_the_way_of_an_output_file_is_named_and_nothing_is_left(tmp_
     err = capsys.readouterr().err
     assert "ct.vol': a folder of that name is in the way" in err, err
     assert sorted(os.listdir(mine)) == ["data"] and sorted(os.listdir(mine / "data")) == ["ct.vol"]
+
+
+def test_an_interrupted_compare_leaves_the_earlier_compares_files_whole(tmp_path, capsys, monkeypatch):
+    """A user reruns ``rcq compare absorb -o out`` with other options into the folder of an earlier compare
+    and presses Ctrl-C in its second half: the folder then held the new run's t_image.png beside the old
+    run's compare.json, compare.csv and speed_vs_error.png, one run's picture under another's numbers,
+    with no word (``rcq precision`` alike). Now the files are written into a hidden folder and moved over
+    their names together at the end: the interrupted run leaves the earlier files byte for byte, and no
+    hidden folder."""
+    import rcq.analysis.plots as plots
+
+    out = tmp_path / "out"
+    args = ["compare", "absorb", "-o", str(out), "--quick", "--res", "8", "-q"]
+    assert main(args) in (0, 1), capsys.readouterr().err
+    before = {n: (out / n).read_bytes() for n in os.listdir(out)}
+    assert sorted(before) == ["compare.csv", "compare.json", "speed_vs_error.png", "t_image.png"]
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(plots, "speed_vs_error_plot", interrupted)
+    assert main(args + ["--raycast", "opacity_correction=false", "--raycast", "samples_per_voxel=4"]) == 130
+    assert {n: (out / n).read_bytes() for n in os.listdir(out)} == before

@@ -44,7 +44,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import time
 import warnings
 
@@ -161,7 +160,15 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
                 raycast_options=None, progress=print) -> dict:
     """See the module docstring. ``raycast_options`` (dict) change the raycast
     of the agreement check, e.g. ``{"opacity_correction": False,
-    "samples_per_voxel": 4.0}`` to show that the check catches a wrong one."""
+    "samples_per_voxel": 4.0}`` to show that the check catches a wrong one.
+    The files land in ``out_dir`` together at the end (:func:`rcq.io.images.staged`): an interrupted
+    compare leaves an earlier one's files there whole."""
+    with io.staged(out_dir) as put:
+        return _compare(scene_path, put, res=res, quick=quick, defines=defines, raycast_options=raycast_options,
+                        progress=progress)
+
+
+def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_options, progress) -> dict:
     from rcq.analysis import progress as bars
     from rcq.analysis.plots import speed_vs_error_plot, t_image_plot
     from rcq.analysis.provenance import render_key
@@ -173,7 +180,6 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
                           **(raycast_options or {})})
     grids = probe.renderer.grids(scene)  # several volumes: the first is the offsets' check's
     grid = grids[0]
-    os.makedirs(out_dir, exist_ok=True)
     albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
@@ -196,7 +202,7 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds
     floor = max(sample_bound(scene, g) for g in grids) / (B_vp * spp_vp)
     verdict, t_img = agreement(rc, vp, alpha=0.01, floor=floor)
-    t_image_plot(t_img, os.path.join(out_dir, "t_image.png"), str(verdict))
+    t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
     result["raycast_options"] = raycast_options or {}
     opts_text = raycast_options or "f=16"
@@ -267,7 +273,7 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
         entry["ratio"] = entry["volpath"][0] / max(entry["raycast"][0], 1e-12)
         targets[f"{target:g}"] = entry
     result["time_to_rmse"] = targets
-    speed_vs_error_plot(rows, os.path.join(out_dir, "speed_vs_error.png"))
+    speed_vs_error_plot(rows, put("speed_vs_error.png"))
 
     # 3. multiple scattering left out
     if scattering:
@@ -283,10 +289,10 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
                  "of the light (volpath unlimited depth vs max_depth=2)")
 
     bar.close()
-    with io.atomic_path(os.path.join(out_dir, "compare.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
+    with io.atomic_path(put("compare.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(result, fh, indent=2)
     cols = ["method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip"]
-    with io.atomic_path(os.path.join(out_dir, "compare.csv"), ".csv") as tmp, \
+    with io.atomic_path(put("compare.csv"), ".csv") as tmp, \
              open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(cols)

@@ -51,6 +51,13 @@ def _save_csv(path, header, rows):
 
 def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: float = 1.0,
                   progress=print) -> dict:
+    """The figures, tables and ``precision.json`` in ``out_dir``, moved there together at the end
+    (:func:`rcq.io.images.staged`): an interrupted run leaves an earlier one's files whole."""
+    with io.staged(out_dir) as put:
+        return _precision(scene_path, put, quick=quick, f=f, progress=progress)
+
+
+def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict:
     from rcq.analysis.plots import error_vs_bits_plot, image_strip
 
     declared = scene_defaults(scene_path)
@@ -62,7 +69,6 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
         from rcq.errors import OptionError
 
         raise OptionError(f"precision: --samples-per-voxel must lie in [0.5, 64] (got {f:g})")
-    os.makedirs(out_dir, exist_ok=True)
     results: dict = {"scene": scene_path, "f": f, "unit": "8-bit LSB (1/255)"}
 
     # Fig. 10: buffer bits against error, fog at the 12-bit LSB.
@@ -80,8 +86,8 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
             rows.append([comp, b, mx[-1], mean[-1]])
         curves[comp] = {"bits": buffer_bits, "max": mx, "mean": mean}
         progress(f"fig. 10 ({comp}): buffer 8..24 bits, max error {mx[0]:.1f} -> {mx[-1]:.3f} LSB")
-    _save_csv(os.path.join(out_dir, "fig10.csv"), ["compositing", "bits", "max_lsb", "mean_lsb"], rows)
-    error_vs_bits_plot(curves, os.path.join(out_dir, "fig10_error_vs_bits.png"))
+    _save_csv(put("fig10.csv"), ["compositing", "bits", "max_lsb", "mean_lsb"], rows)
+    error_vs_bits_plot(curves, put("fig10_error_vs_bits.png"))
     first_within = {c: next((b for b, m in zip(v["bits"], v["max"], strict=True) if m <= 1.0), None)
                     for c, v in curves.items()}
     results["fig10"] = {"fog_opacity": fog, "curves": curves, "max_within_1_lsb_from_bits": first_within}
@@ -92,7 +98,7 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
     for m in storage:
         imgs11.append(_render(scene_path, 2.0**-m, order="pre", samples_per_voxel=f, storage_bits=m))
     image_strip(imgs11, [f"fog = 2^-{m}, stored in {m} bits" for m in storage],
-                os.path.join(out_dir, "fig11_fog_lsb.png"))
+                put("fig11_fog_lsb.png"))
     results["fig11"] = {"bits": storage, "mean_image": [float(i.mean()) for i in imgs11]}
     progress(f"fig. 11: fog at the LSB of {storage[0]}..{storage[-1]} bits")
 
@@ -109,7 +115,7 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
         stats.append({"bits": b, "max_lsb": float(d.max() / LSB), "mean_lsb": float(d.mean() / LSB)})
     image_strip(imgs + diffs, [f"buffer {b} bits" for b in sizes] + [f"|diff| against float, {b} bits"
                                                                        for b in sizes],
-                os.path.join(out_dir, "fig12_13_buffers.png"), columns=len(sizes),
+                put("fig12_13_buffers.png"), columns=len(sizes),
                 scales=[None] * len(sizes) + [(8.0, "|diff| (8-bit LSBs)")] * len(sizes))
     results["fig12_13"] = stats
     progress("figs. 12-13: buffer sizes " + ", ".join(f"{s['bits']}: {s['max_lsb']:.1f}" for s in stats)
@@ -125,12 +131,12 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
         d = np.abs(img - ref) / LSB
         sq_imgs.append(img)
         sq_rows.append([label, float(d.max()), float(d.mean())])
-    _save_csv(os.path.join(out_dir, "sqrt.csv"), ["storage", "max_lsb", "mean_lsb"], sq_rows)
-    image_strip(sq_imgs, ["float storage"] + [r[0] for r in sq_rows], os.path.join(out_dir, "sqrt_encoding.png"))
+    _save_csv(put("sqrt.csv"), ["storage", "max_lsb", "mean_lsb"], sq_rows)
+    image_strip(sq_imgs, ["float storage"] + [r[0] for r in sq_rows], put("sqrt_encoding.png"))
     results["sqrt"] = {"fog_opacity": thin, "rows": sq_rows}
     progress("sqrt encoding: " + ", ".join(f"{r[0]}: {r[2]:.2f}" for r in sq_rows) + " LSB mean error")
 
-    with io.atomic_path(os.path.join(out_dir, "precision.json"), ".json") as tmp, \
+    with io.atomic_path(put("precision.json"), ".json") as tmp, \
              open(tmp, "w", encoding="utf-8") as fh:
         json.dump(results, fh, indent=2)
     return results

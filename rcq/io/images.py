@@ -43,6 +43,35 @@ def atomic_path(path: str, suffix: str):
             os.unlink(tmp)
 
 
+@contextmanager
+def staged(out_dir: str):
+    """Yield ``put(name)``, the path to write an output ``name`` of ``out_dir`` to: a hidden folder inside
+    ``out_dir`` (made on the first call, so that a run refused before its first output makes no folder),
+    whose files are moved over their names together once the run ends without an error. An interrupted or
+    failed run leaves the folder's earlier files whole: never this run's figures beside another run's tables."""
+    import shutil
+
+    stage = []
+
+    def put(name: str) -> str:
+        if not stage:
+            os.makedirs(out_dir, exist_ok=True)
+            stage.append(tempfile.mkdtemp(prefix=".rcq-staged-", dir=out_dir))
+        return os.path.join(stage[0], name)
+
+    try:
+        yield put
+        if stage:
+            names = sorted(os.listdir(stage[0]))
+            for name in names:
+                refuse_folder(os.path.join(out_dir, name))
+            for name in names:
+                os.replace(os.path.join(stage[0], name), os.path.join(out_dir, name))
+    finally:
+        if stage:
+            shutil.rmtree(stage[0], ignore_errors=True)
+
+
 def _as_image(img) -> np.ndarray:
     arr = np.asarray(img, dtype=np.float32)
     if arr.ndim == 2:
