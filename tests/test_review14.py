@@ -476,3 +476,24 @@ def test_an_interrupted_compare_leaves_the_earlier_compares_files_whole(tmp_path
     monkeypatch.setattr(plots, "speed_vs_error_plot", interrupted)
     assert main(args + ["--raycast", "opacity_correction=false", "--raycast", "samples_per_voxel=4"]) == 130
     assert {n: (out / n).read_bytes() for n in os.listdir(out)} == before
+
+
+def test_the_python_api_refuses_a_malformed_spacing_or_raw_shape_by_name(tmp_path):
+    """From Python, ``read_scan("ct.npy", spacing=(0.7, 2.5))`` (x and z only, y forgotten) raised NumPy's
+    "operands could not be broadcast together with remapped shapes", ``spacing="0.7 mm"`` "could not convert
+    string to float", and a raw file's ``shape=(256, 256)`` "not enough values to unpack": none names the
+    scan or the argument. Now each is a SceneError naming the file, the argument and what it takes."""
+    import pytest
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    np.save(tmp_path / "ct.npy", np.ones((2, 3, 4), np.float32))
+    (np.arange(24).astype("<i2")).tofile(tmp_path / "ct.raw")
+    for spacing in ((0.7, 2.5), "0.7 mm", [[1, 2], [3, 4]]):
+        with pytest.raises(SceneError, match=r"ct.npy'.*'spacing' must be one number or three"):
+            read_scan(str(tmp_path / "ct.npy"), spacing=spacing)
+    np.testing.assert_allclose(read_scan(str(tmp_path / "ct.npy"), spacing=(0.7, 1, 2.5)).spacing, [0.7, 1, 2.5])
+    for shape in ((2, 3), (2, 3, "four")):
+        with pytest.raises(SceneError, match=r"ct.raw'.*'shape' must be three voxel counts"):
+            read_scan(str(tmp_path / "ct.raw"), shape=shape, dtype="int16")

@@ -382,8 +382,19 @@ def _check_slice_spacing(folder: str, files) -> None:
             "series, or resample it to even spacing first")
 
 
+def _spacing(spacing, source: str) -> np.ndarray:
+    """``spacing`` (one number or x, y, z) as three floats, or a SceneError naming the scan."""
+    try:
+        sp = np.asarray(spacing, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        sp = None
+    if sp is None or sp.size not in (1, 3):
+        raise SceneError(f"scan {source!r}: 'spacing' must be one number or three (x, y, z) in mm (got {spacing!r})")
+    return np.broadcast_to(sp, (3,)).copy()
+
+
 def _plain(data: np.ndarray, source: str, fmt: str, spacing) -> Scan:
-    sp = np.ones(3) if spacing is None else np.broadcast_to(np.asarray(spacing, dtype=np.float64), (3,))
+    sp = np.ones(3) if spacing is None else _spacing(spacing, source)
     return Scan(data=data, spacing=sp, origin=np.zeros(3), direction=np.eye(3), source=source, format=fmt)
 
 
@@ -422,8 +433,13 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
         raise SceneError(f"raw: 'dtype' {dtype!r} is {own}-endian but 'byte_order' says {byte_order!r}; give one")
     order = byte_order or own or "little"
     dt = dt.newbyteorder("<" if order == "little" else ">")
-    x, y, z = (int(s) for s in shape)
-    if min(x, y, z) < 1 or int(offset) < 0:
+    try:
+        x, y, z = (int(s) for s in shape)
+        offset = int(offset)
+    except (TypeError, ValueError):
+        raise SceneError(f"raw {path!r}: 'shape' must be three voxel counts (X, Y, Z) and 'offset' a byte count "
+                         f"(got shape {shape!r}, offset {offset!r})") from None
+    if min(x, y, z) < 1 or offset < 0:
         raise SceneError(f"raw: 'shape' must be three positive voxel counts and 'offset' a byte count >= 0 "
                          f"(got shape {x},{y},{z}, offset {offset})")
     need = x * y * z * dt.itemsize
