@@ -497,3 +497,26 @@ def test_the_python_api_refuses_a_malformed_spacing_or_raw_shape_by_name(tmp_pat
     for shape in ((2, 3), (2, 3, "four")):
         with pytest.raises(SceneError, match=r"ct.raw'.*'shape' must be three voxel counts"):
             read_scan(str(tmp_path / "ct.raw"), shape=shape, dtype="int16")
+
+
+def test_a_nifti_with_a_broken_sform_is_placed_by_itk_as_before(tmp_path):
+    """A NIfTI whose sform holds a NaN (a converter's bug; its qform is sound: 2 x 3 x 4 mm): ITK places it
+    by the qform, and so did rcq, until nibabel's affine placed NIfTI files: "voxel spacing must be positive
+    (got [nan, 3.0, 4.0])". Now an affine nibabel cannot make finite leaves ITK's geometry, and nibabel's
+    warnings about it stay quiet."""
+    import struct
+    import warnings
+
+    import nibabel as nib
+
+    from rcq.io.readers import read_scan
+
+    path = tmp_path / "broken.nii"
+    nib.save(nib.Nifti1Image(np.ones((3, 4, 5), np.int16), np.diag([2.0, 3, 4, 1])), str(path))
+    raw = bytearray(path.read_bytes())
+    raw[280:296] = struct.pack("<4f", float("nan"), 0, 0, 0)  # srow_x
+    path.write_bytes(bytes(raw))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        scan = read_scan(str(path))
+    np.testing.assert_allclose(scan.spacing, [2, 3, 4])

@@ -149,13 +149,19 @@ def _from_sitk(img, source: str, fmt: str) -> Scan:
 def _nifti_affine(path: str):
     """The NIfTI affine as nibabel (and FSL, SPM, nilearn) take it: the sform where its code is set, else the
     qform, else the voxel sizes; None where nibabel cannot read the header."""
+    import warnings
+
     try:
         import nibabel as nib
 
-        img = nib.load(path)
-        affine = np.asarray(img.affine, dtype=np.float64)
+        with warnings.catch_warnings():  # a degenerate header's NumPy warnings: ITK's geometry then stands
+            warnings.simplefilter("ignore")
+            img = nib.load(path)
+            affine = np.asarray(img.affine, dtype=np.float64)
         unit = img.header.get_xyzt_units()[0] if hasattr(img.header, "get_xyzt_units") else "mm"
     except Exception:  # noqa: BLE001 (ITK's reading stands)
+        return None
+    if not np.all(np.isfinite(affine)):
         return None
     # in millimetres, as ITK reads them (nibabel's affine is in the header's units: metres, microns)
     affine[:3, :] *= {"meter": 1000.0, "micron": 1e-3}.get(unit, 1.0)
@@ -196,6 +202,8 @@ def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
     if arr.dtype.kind == "f":
         arr = np.where(np.isfinite(arr), arr, 0).astype(arr.dtype)
     affine = _nifti_affine(path)
+    if affine is None:
+        raise SceneError(f"scan {path!r} could not be read: {itk_message}")
     spacing = np.linalg.norm(affine[:3, :3], axis=0)
     if np.any(spacing <= 0) or abs(np.linalg.det(affine[:3, :3])) <= 1e-12 * float(np.prod(spacing)):
         raise SceneError(f"scan {path!r}: its affine is singular ({affine[:3, :3].tolist()}): its voxels have no "
