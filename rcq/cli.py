@@ -215,6 +215,7 @@ def cmd_render(args) -> int:
         raise OptionError("--workers and --scheduler apply to a turntable (--orbit N): one image is one task")
     if os.path.isdir(out):
         raise OptionError(f"-o names a folder ({out!r}); give a file name (.exr, .png, .jpg)")
+    io.refuse_file_above(out)  # before rendering, not after it
     if is_scan(args.scene):
         return _render_scan(args)
     scan_only = [f for f, v in (("--orbit", args.orbit), ("--preset", args.preset != "auto"), ("--view", args.view),

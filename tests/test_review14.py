@@ -520,3 +520,24 @@ def test_a_nifti_with_a_broken_sform_is_placed_by_itk_as_before(tmp_path):
         warnings.simplefilter("error")
         scan = read_scan(str(path))
     np.testing.assert_allclose(scan.spacing, [2, 3, 4])
+
+
+def test_a_file_where_the_output_folder_should_be_is_refused_before_rendering(tmp_path, capsys, monkeypatch):
+    """``rcq render ct.npy -o notes/turn.gif --orbit 8`` where ``notes`` is a file: every frame was rendered
+    (8 here; a 72-frame turntable of a real scan takes minutes) before the movie's folder could not be made;
+    with ``--workers`` the message named rcq's temporary folder ('notes/.rcq-orbit-4kr6z66j'). Now a file
+    in the way of the output's folder is refused before any frame is rendered, naming it."""
+    import rcq.scan.render as scan_render
+
+    np.save(tmp_path / "ct.npy", np.random.default_rng(1).random((6, 6, 6)).astype(np.float32))
+    (tmp_path / "notes").write_text("my notes")
+    frames = []
+    real = scan_render._turn
+    monkeypatch.setattr(scan_render, "_turn", lambda *a, **k: frames.append(1) or real(*a, **k))
+    for extra in ([], ["--workers", "1"]):
+        rc = main(["render", str(tmp_path / "ct.npy"), "-o", str(tmp_path / "notes" / "turn.gif"), "--orbit", "8",
+                   "--res", "8", *extra])
+        err = capsys.readouterr().err
+        assert rc == 2 and f"cannot make the output folder {str(tmp_path / 'notes')!r}" in err, err
+        assert not frames and ".rcq-orbit" not in err
+    assert (tmp_path / "notes").read_text() == "my notes"

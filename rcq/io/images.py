@@ -24,6 +24,19 @@ def refuse_folder(path: str) -> None:
                        "another name")
 
 
+def refuse_file_above(path: str) -> None:
+    """A file where a folder above ``path`` must be (``-o notes.txt/x.png``): refused before any work, as
+    making the folder would be after it (a turntable's frames all rendered first)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    while folder and not os.path.isdir(folder):
+        if os.path.exists(folder):
+            raise FileExistsError(17, "File exists", folder)  # said by the CLI as the folder it cannot make
+        parent = os.path.dirname(folder)
+        if parent == folder:
+            break
+        folder = parent
+
+
 @contextmanager
 def atomic_path(path: str, suffix: str):
     """Yield a temporary path beside ``path``; rename it over ``path`` on success."""
