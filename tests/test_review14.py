@@ -541,3 +541,25 @@ def test_a_file_where_the_output_folder_should_be_is_refused_before_rendering(tm
         assert rc == 2 and f"cannot make the output folder {str(tmp_path / 'notes')!r}" in err, err
         assert not frames and ".rcq-orbit" not in err
     assert (tmp_path / "notes").read_text() == "my notes"
+
+
+def test_compare_and_fit_refuse_a_file_in_the_way_before_their_work(tmp_path, capsys, monkeypatch):
+    """``rcq compare absorb -o notes`` (notes a file; since this branch's staged outputs, its folder is made at
+    the first output) rendered the whole agreement check before "cannot make the output folder"; ``rcq fit demo
+    t.exr -o notes/fit`` ran every iteration before it. Now both are refused before any render, naming it."""
+    import rcq.analysis.compare as compare
+    import rcq.analysis.fit as fit
+
+    (tmp_path / "notes").write_text("my notes")
+    calls = []
+    monkeypatch.setattr(compare, "render_batches", lambda *a, **k: calls.append("compare"))
+    monkeypatch.setattr(fit, "fit_tf", lambda *a, **k: calls.append("fit"))
+    tgt = str(tmp_path / "t.exr")
+    assert main(["render", "demo", "-D", "res=8", "-o", tgt, "-q"]) == 0
+    for cmd in (["compare", "absorb", "-o", str(tmp_path / "notes"), "--quick", "--res", "8"],
+                ["compare", "absorb", "-o", str(tmp_path / "notes" / "cmp"), "--quick", "--res", "8"],
+                ["fit", "demo", tgt, "-D", "res=8", "-o", str(tmp_path / "notes" / "fit"), "--iterations", "2"]):
+        rc = main(cmd)
+        err = capsys.readouterr().err
+        assert calls == [], (cmd, calls)
+        assert rc == 2 and "cannot make the output folder" in err and "notes" in err, err

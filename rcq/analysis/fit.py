@@ -563,6 +563,7 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
                           f"{mi.variant()!r}): drop --variant or give an _ad_ one")
     if os.path.exists(output) and not os.path.isdir(output):
         raise OptionError(f"fit: -o must name a folder (got the file {output!r})")
+    io.refuse_file_above(os.path.join(output, "tf.json"))  # before fitting, not after it
     scene = load_scene_with(scene_path, defines or {})
     integ = scene.integrator()
     if raycast_options:

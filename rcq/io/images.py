@@ -64,6 +64,9 @@ def staged(out_dir: str):
     failed run leaves the folder's earlier files whole: never this run's figures beside another run's tables."""
     import shutil
 
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):  # said before the run's work, not after it
+        raise FileExistsError(17, "File exists", out_dir)
+    refuse_file_above(os.path.join(out_dir, "x"))
     stage = []
 
     def put(name: str) -> str:
