@@ -563,3 +563,43 @@ def test_compare_and_fit_refuse_a_file_in_the_way_before_their_work(tmp_path, ca
         err = capsys.readouterr().err
         assert calls == [], (cmd, calls)
         assert rc == 2 and "cannot make the output folder" in err and "notes" in err, err
+
+
+def test_a_gantry_tilted_dicom_series_keeps_its_slices_where_they_are(tmp_path, capsys):
+    """A user's head CT acquired with a gantry tilt: 6 axial slices 2.5 mm apart along z, each moved 0.9 mm
+    anterior-posterior within its plane (ImagePositionPatient y = 20 + 0.9 k). ``rcq render series/``
+    stacked them along the slice normal at the distance between positions (2.657 mm): the tilt lost, the
+    head 6 % too tall, the last slice drawn 4.6 mm off its own position, silently (ITK's series reader does
+    this). Now the slice axis is the step between the slices' own positions (a sheared grid, which rcq's
+    gridvolume takes): each slice's first voxel lies at its file's position, and the series renders."""
+    import locale
+
+    import SimpleITK as sitk
+
+    from rcq.io.readers import read_scan
+
+    img = sitk.GetImageFromArray((np.arange(6 * 5 * 4).reshape(6, 5, 4) * 10).astype(np.int16))
+    img.SetSpacing((0.5, 0.8, 2.5))
+    folder = tmp_path / "series"
+    folder.mkdir()
+    uid = "1.2.826.0.1.3680043.2.1125.1.99"
+    writer = sitk.ImageFileWriter()
+    writer.KeepOriginalImageUIDOn()
+    saved = locale.setlocale(locale.LC_ALL)  # GDCM's writer sets the C locale
+    try:
+        for k in range(6):
+            sl = img[:, :, k]
+            position = f"10\\{20 + 0.9 * k:g}\\{30 + 2.5 * k:g}"
+            for tag, val in (("0008|0060", "CT"), ("0020|000d", uid + ".1"), ("0020|000e", uid + ".2"),
+                             ("0020|0037", "1\\0\\0\\0\\1\\0"), ("0020|0032", position),
+                             ("0020|0013", str(k + 1)), ("0008|0018", f"{uid}.3.{k + 1}")):
+                sl.SetMetaData(tag, val)
+            writer.SetFileName(str(folder / f"s{k:03d}.dcm"))
+            writer.Execute(sl)
+    finally:
+        locale.setlocale(locale.LC_ALL, saved)
+    scan = read_scan(str(folder))
+    for k in range(6):  # voxel (0, 0, k): the file's position, LPS (10, 20 + 0.9 k, 30 + 2.5 k), in RAS
+        np.testing.assert_allclose(scan.affine @ [0, 0, k, 1], [-10, -20 - 0.9 * k, 30 + 2.5 * k, 1], atol=1e-4)
+    np.testing.assert_allclose(scan.spacing, [0.5, 0.8, np.hypot(2.5, 0.9)], rtol=1e-6)
+    assert main(["render", str(folder), "-o", str(tmp_path / "ct.png"), "--res", "16"]) == 0, capsys.readouterr().err

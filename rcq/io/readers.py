@@ -335,9 +335,22 @@ def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
         warnings.warn(f"DICOM folder {folder!r} holds {len(series)} series ({listed}); read the first, with the most "
                       "slices: to read another, give one of its files (rcq render FOLDER/FILE.dcm)", stacklevel=3)
     files = reader.GetGDCMSeriesFileNames(folder, series[0])
-    _check_slice_spacing(folder, files)
+    positions = _check_slice_spacing(folder, files)
     reader.SetFileNames(files)
-    return _from_sitk(reader.Execute(), folder, "dicom")
+    scan = _from_sitk(reader.Execute(), folder, "dicom")
+    if positions is not None:
+        # ITK stacks the slices along their normal, at the distance between their positions: a gantry tilt
+        # (each slice moved within its plane, as tilted CT acquires them) is lost and the stack stretched.
+        # The slice axis is the step between the slices' own positions instead (a sheared grid: rcq's grids
+        # take any affine), in the files' order, which is the image's.
+        step = LPS_TO_RAS @ ((positions[-1] - positions[0]) / (len(files) - 1))
+        if np.linalg.norm(step - scan.direction[:, 2] * scan.spacing[2]) > 1e-4 * np.linalg.norm(step):
+            spacing, direction = scan.spacing.copy(), scan.direction.copy()
+            spacing[2] = np.linalg.norm(step)
+            direction[:, 2] = step / spacing[2]
+            scan = Scan(data=scan.data, spacing=spacing, origin=LPS_TO_RAS @ positions[0], direction=direction,
+                        source=scan.source, format=scan.format)
+    return scan
 
 
 def _series_label(files) -> str:
@@ -354,15 +367,16 @@ def _series_label(files) -> str:
     return f"{desc or 'no description'}: {len(files)} slices, e.g. {os.path.basename(files[0])}"
 
 
-def _check_slice_spacing(folder: str, files) -> None:
+def _check_slice_spacing(folder: str, files):
     """Refuse a series whose slices are not evenly spaced along their normal (a slice missing, or unreadable
     and left out by GDCM; two at one position): ITK would stack them evenly at the mean spacing, every slice
-    beyond the gap moved, with a warning of its own in its own format."""
+    beyond the gap moved, with a warning of its own in its own format. Returns the slices' positions (LPS mm,
+    the files' order), None where fewer than 3 slices or the tags are missing."""
     import SimpleITK as sitk
 
     if len(files) < 3:
-        return
-    positions, normal = [], None
+        return None
+    positions, normal, where_at = [], None, []
     for f in files:
         r = sitk.ImageFileReader()
         r.SetFileName(f)
@@ -372,8 +386,9 @@ def _check_slice_spacing(folder: str, files) -> None:
             if normal is None:
                 o = [float(v) for v in r.GetMetaData("0020|0037").split("\\")]
                 normal = np.cross(o[:3], o[3:6])
-        except RuntimeError:  # no position or orientation tags: ITK's reading stands
-            return
+        except (RuntimeError, ValueError):  # no position or orientation tags: ITK's reading stands
+            return None
+        where_at.append(pos)
         positions.append(float(np.dot(pos, normal)))
     steps = np.abs(np.diff(positions))
     where = lambda i: (f"slices {i + 1} and {i + 2} in position order ({os.path.basename(files[i])} and "  # noqa: E731
@@ -388,6 +403,7 @@ def _check_slice_spacing(folder: str, files) -> None:
             f"apart, but {steps[worst]:.4g} mm between {where(worst)}): a slice missing or unreadable; stacked "
             "evenly, every slice beyond would be misplaced. Complete the "
             "series, or resample it to even spacing first")
+    return np.array(where_at, dtype=np.float64)
 
 
 def _spacing(spacing, source: str) -> np.ndarray:
