@@ -603,3 +603,23 @@ def test_a_gantry_tilted_dicom_series_keeps_its_slices_where_they_are(tmp_path, 
         np.testing.assert_allclose(scan.affine @ [0, 0, k, 1], [-10, -20 - 0.9 * k, 30 + 2.5 * k, 1], atol=1e-4)
     np.testing.assert_allclose(scan.spacing, [0.5, 0.8, np.hypot(2.5, 0.9)], rtol=1e-6)
     assert main(["render", str(folder), "-o", str(tmp_path / "ct.png"), "--res", "16"]) == 0, capsys.readouterr().err
+
+
+def test_a_4d_or_2d_scan_is_refused_with_advice_for_its_format(tmp_path):
+    """A user gives a 4D NRRD (3 time points, as Slicer saves a sequence) and a 2D NRRD (one slice): the 4D
+    one was refused with "extract one (e.g. nibabel's img.slicer[..., 0])", though nibabel cannot read NRRD,
+    and the 2D one with "is 2D; rcq renders 3D volumes". Now the 4D advice is SimpleITK's for NRRD and
+    MetaImage (nibabel's for NIfTI) and a 2D image is told to give the 3D file or series it comes from."""
+    import pytest
+    import SimpleITK as sitk
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    vol = sitk.GetImageFromArray(np.zeros((3, 4, 5), np.int16))
+    sitk.WriteImage(sitk.JoinSeries([vol] * 3), str(tmp_path / "seq.nrrd"))
+    sitk.WriteImage(sitk.GetImageFromArray(np.zeros((4, 5), np.int16)), str(tmp_path / "slice.nrrd"))
+    with pytest.raises(SceneError, match=r"is 4D \(3 volumes .*SimpleITK: sitk.WriteImage\(sitk.ReadImage\(path\)"):
+        read_scan(str(tmp_path / "seq.nrrd"))
+    with pytest.raises(SceneError, match="is 2D; a single 2D image: give the 3D file or series it comes from"):
+        read_scan(str(tmp_path / "slice.nrrd"))

@@ -134,11 +134,15 @@ def _from_sitk(img, source: str, fmt: str) -> Scan:
     if img.GetDimension() == 4:
         size = img.GetSize()
         if size[3] != 1:
+            how = "nibabel's img.slicer[..., 0]" if fmt.startswith(("nii", "hdr")) else \
+                f"SimpleITK: sitk.WriteImage(sitk.ReadImage(path)[:, :, :, 0], 'one.{fmt}')"
             raise SceneError(f"scan {source!r} is 4D ({size[3]} volumes of {size[:3]}); rcq renders one "
-                             "3D volume: extract one (e.g. nibabel's img.slicer[..., 0])")
+                             f"3D volume: extract one (e.g. {how})")
         img = img[:, :, :, 0]
     if img.GetDimension() != 3:
-        raise SceneError(f"scan {source!r} is {img.GetDimension()}D; rcq renders 3D volumes")
+        what = "a single 2D image: give the 3D file or series it comes from (for a DICOM slice, its folder)" \
+            if img.GetDimension() == 2 else "rcq renders 3D volumes"
+        raise SceneError(f"scan {source!r} is {img.GetDimension()}D; {what}")
     data = sitk.GetArrayFromImage(img)  # (z, y, x)
     direction_lps = np.array(img.GetDirection(), dtype=np.float64).reshape(3, 3)
     origin_lps = np.array(img.GetOrigin(), dtype=np.float64)
