@@ -215,6 +215,7 @@ def cmd_render(args) -> int:
         raise OptionError("--workers and --scheduler apply to a turntable (--orbit N): one image is one task")
     if os.path.isdir(out):
         raise OptionError(f"-o names a folder ({out!r}); give a file name (.exr, .png, .jpg)")
+    io.refuse_file_above(out)  # before rendering, not after it
     if is_scan(args.scene):
         return _render_scan(args)
     scan_only = [f for f, v in (("--orbit", args.orbit), ("--preset", args.preset != "auto"), ("--view", args.view),
@@ -232,6 +233,8 @@ def cmd_render(args) -> int:
     ext = os.path.splitext(out)[1].lower()
     if ext not in (".exr", ".png", ".jpg", ".jpeg"):
         raise OptionError(f"-o must name an .exr (a .png is written beside it), .png or .jpg file (got {out!r})")
+    if ext == ".exr":  # the PNG beside it too, before rendering: not an EXR written and its PNG refused
+        io.refuse_folder(os.path.splitext(out)[0] + ".png")
     _start(args)
     opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
     scene = load_scene_with(_scene_file(args.scene), _defines(args.define))
@@ -475,8 +478,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")
     r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes), or a "
-                                 "scan: .nii, .nii.gz, .nrrd, .nhdr, .mha, .mhd, .npy, .vol, a DICOM folder, "
-                                 "or raw voxels (with --shape and --dtype)")
+                                 "scan: .nii, .nii.gz, .hdr/.img, .nrrd, .nhdr, .mha, .mhd, .npy, .vol, a DICOM "
+                                 ".dcm or folder, or raw voxels (with --shape and --dtype)")
     r.add_argument("-o", "--output", required=True,
                    help="output by extension: .exr (for an XML scene a .png is written beside it), .png, .jpg; "
                         "with --orbit .mp4 or .gif")
@@ -495,8 +498,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_render)
 
     sc = sub.add_parser("scene", help="write the Mitsuba scene around a scan (XML, its data in data/ beside it)")
-    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .nrrd, .nhdr, .mha, .mhd, .npy, .vol, a DICOM folder "
-                                 "or raw voxels (--shape, --dtype)")
+    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .hdr/.img, .nrrd, .nhdr, .mha, .mhd, .npy, .vol, a DICOM "
+                                 ".dcm or folder, or raw voxels (--shape, --dtype)")
     sc.add_argument("-o", "--output", required=True, help="output .xml (the data goes to data/<name>.vol beside it)")
     sc.add_argument("--spp", type=_positive, default=None, help="samples per pixel written into the scene (default 1)")
     _add_scan_flags(sc)

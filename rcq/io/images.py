@@ -16,11 +16,33 @@ import numpy as np
 from rcq.errors import RcqError
 
 
+def refuse_folder(path: str) -> None:
+    """An output file's name held by a folder: said by its own name (not by the temporary file's, which
+    renaming over the folder would name), before anything is written."""
+    if os.path.isdir(path):
+        raise RcqError(f"cannot write {path!r}: a folder of that name is in the way; remove it or give -o "
+                       "another name")
+
+
+def refuse_file_above(path: str) -> None:
+    """A file where a folder above ``path`` must be (``-o notes.txt/x.png``): refused before any work, as
+    making the folder would be after it (a turntable's frames all rendered first)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    while folder and not os.path.isdir(folder):
+        if os.path.exists(folder):
+            raise FileExistsError(17, "File exists", folder)  # said by the CLI as the folder it cannot make
+        parent = os.path.dirname(folder)
+        if parent == folder:
+            break
+        folder = parent
+
+
 @contextmanager
 def atomic_path(path: str, suffix: str):
     """Yield a temporary path beside ``path``; rename it over ``path`` on success."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
+    refuse_folder(path)
     fd, tmp = tempfile.mkstemp(prefix=".rcq-", suffix=suffix, dir=folder)
     os.close(fd)
     try:
@@ -32,6 +54,38 @@ def atomic_path(path: str, suffix: str):
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+@contextmanager
+def staged(out_dir: str):
+    """Yield ``put(name)``, the path to write an output ``name`` of ``out_dir`` to: a hidden folder inside
+    ``out_dir`` (made on the first call, so that a run refused before its first output makes no folder),
+    whose files are moved over their names together once the run ends without an error. An interrupted or
+    failed run leaves the folder's earlier files whole: never this run's figures beside another run's tables."""
+    import shutil
+
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):  # said before the run's work, not after it
+        raise FileExistsError(17, "File exists", out_dir)
+    refuse_file_above(os.path.join(out_dir, "x"))
+    stage = []
+
+    def put(name: str) -> str:
+        if not stage:
+            os.makedirs(out_dir, exist_ok=True)
+            stage.append(tempfile.mkdtemp(prefix=".rcq-staged-", dir=out_dir))
+        return os.path.join(stage[0], name)
+
+    try:
+        yield put
+        if stage:
+            names = sorted(os.listdir(stage[0]))
+            for name in names:
+                refuse_folder(os.path.join(out_dir, name))
+            for name in names:
+                os.replace(os.path.join(stage[0], name), os.path.join(out_dir, name))
+    finally:
+        if stage:
+            shutil.rmtree(stage[0], ignore_errors=True)
 
 
 def _as_image(img) -> np.ndarray:

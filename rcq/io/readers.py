@@ -10,11 +10,14 @@ anterior, +z superior), the frame of the NIfTI affine and of nibabel.
 Formats, by extension (a folder is a DICOM series):
 
 ==================== =========================================================
-``.nii``, ``.nii.gz`` NIfTI-1/2 (SimpleITK; its LPS geometry turned to RAS)
+``.nii``, ``.nii.gz`` NIfTI-1/2 (SimpleITK; placed by nibabel's affine: the sform)
+``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
 a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       sorted by position; rescale applied)
+``.dcm``, ``.ima``    one slice of a DICOM series: the series in its folder
+                      that holds it
 ``.npy``              NumPy, indexed ``[x, y, z]`` like nibabel's arrays;
                       ``spacing`` (default 1 mm), origin 0, axes along RAS
 ``.vol``              Mitsuba's grid (channel 0); ``spacing`` as for ``.npy``
@@ -44,8 +47,12 @@ from rcq.errors import SceneError
 
 #: ITK's physical space is LPS; RAS flips x and y.
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0])
-SITK_EXTENSIONS = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
-SCAN_EXTENSIONS = SITK_EXTENSIONS + (".npy", ".vol", ".raw", ".img", ".bin", ".dat")
+#: NIfTI files, and NIfTI-1 (or Analyze 7.5) pairs: a ``.hdr`` header with its voxels in the ``.img`` beside it
+NIFTI_EXTENSIONS = (".nii", ".nii.gz", ".hdr")
+SITK_EXTENSIONS = NIFTI_EXTENSIONS + (".nrrd", ".nhdr", ".mha", ".mhd")
+#: one slice of a DICOM series: its whole series is read (the folder's series that holds it)
+DICOM_EXTENSIONS = (".dcm", ".ima")
+SCAN_EXTENSIONS = SITK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol", ".raw", ".img", ".bin", ".dat")
 
 
 @dataclass
@@ -127,11 +134,15 @@ def _from_sitk(img, source: str, fmt: str) -> Scan:
     if img.GetDimension() == 4:
         size = img.GetSize()
         if size[3] != 1:
+            how = "nibabel's img.slicer[..., 0]" if fmt.startswith(("nii", "hdr")) else \
+                f"SimpleITK: sitk.WriteImage(sitk.ReadImage(path)[:, :, :, 0], 'one.{fmt}')"
             raise SceneError(f"scan {source!r} is 4D ({size[3]} volumes of {size[:3]}); rcq renders one "
-                             "3D volume: extract one (e.g. nibabel's img.slicer[..., 0])")
+                             f"3D volume: extract one (e.g. {how})")
         img = img[:, :, :, 0]
     if img.GetDimension() != 3:
-        raise SceneError(f"scan {source!r} is {img.GetDimension()}D; rcq renders 3D volumes")
+        what = "a single 2D image: give the 3D file or series it comes from (for a DICOM slice, its folder)" \
+            if img.GetDimension() == 2 else "rcq renders 3D volumes"
+        raise SceneError(f"scan {source!r} is {img.GetDimension()}D; {what}")
     data = sitk.GetArrayFromImage(img)  # (z, y, x)
     direction_lps = np.array(img.GetDirection(), dtype=np.float64).reshape(3, 3)
     origin_lps = np.array(img.GetOrigin(), dtype=np.float64)
@@ -139,23 +150,279 @@ def _from_sitk(img, source: str, fmt: str) -> Scan:
                 direction=LPS_TO_RAS @ direction_lps, source=source, format=fmt)
 
 
-def _read_dicom_series(folder: str) -> Scan:
+def _nifti_affine(path: str):
+    """The NIfTI affine as nibabel (and FSL, SPM, nilearn) take it: the sform where its code is set, else the
+    qform, else the voxel sizes; None where nibabel cannot read the header."""
+    import warnings
+
+    try:
+        import nibabel as nib
+
+        with warnings.catch_warnings():  # a degenerate header's NumPy warnings: ITK's geometry then stands
+            warnings.simplefilter("ignore")
+            img = nib.load(path)
+            affine = np.asarray(img.affine, dtype=np.float64)
+        unit = img.header.get_xyzt_units()[0] if hasattr(img.header, "get_xyzt_units") else "mm"
+    except Exception:  # noqa: BLE001 (ITK's reading stands)
+        return None
+    if not np.all(np.isfinite(affine)):
+        return None
+    # in millimetres, as ITK reads them (nibabel's affine is in the header's units: metres, microns)
+    affine[:3, :] *= {"meter": 1000.0, "micron": 1e-3}.get(unit, 1.0)
+    return affine
+
+
+def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
+    """``scan`` placed by a NIfTI ``affine`` (RAS mm, voxel index -> position) instead of ITK's geometry."""
+    m = affine[:3, :3]
+    spacing = np.linalg.norm(m, axis=0)
+    if np.all(np.abs(m - scan.direction * scan.spacing[None, :]) <= 1e-6 * max(1.0, float(np.abs(m).max()))) \
+            and np.allclose(affine[:3, 3], scan.origin, rtol=0, atol=1e-6 * max(1.0, float(np.abs(affine).max()))):
+        return scan
+    if np.any(spacing <= 0):
+        return scan  # a degenerate affine: ITK's geometry stands (its own fallback)
+    return Scan(data=scan.data, spacing=spacing, origin=affine[:3, 3], direction=m / spacing[None, :],
+                source=scan.source, format=scan.format)
+
+
+def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
+    """A NIfTI file whose affine is not a rotation times voxel sizes (sheared: a CT's gantry tilt, an affine
+    registration written into the header), which ITK refuses; read by nibabel, placed by its affine (rcq's
+    grids take any affine ``to_world``). NaN and Inf become 0, as ITK's NIfTI reader makes them."""
+    try:
+        import nibabel as nib
+
+        img = nib.load(path)
+        arr = np.asanyarray(img.dataobj)
+    except Exception:  # noqa: BLE001
+        raise SceneError(f"scan {path!r} could not be read: {itk_message}") from None
+    if arr.ndim == 4 and arr.shape[3] != 1:
+        raise SceneError(f"scan {path!r} is 4D ({arr.shape[3]} volumes of {arr.shape[:3]}); rcq renders one "
+                         "3D volume: extract one (e.g. nibabel's img.slicer[..., 0])")
+    if arr.ndim == 4:
+        arr = arr[..., 0]
+    if arr.ndim != 3:
+        raise SceneError(f"scan {path!r} is {arr.ndim}D; rcq renders 3D volumes")
+    if arr.dtype.kind == "f":
+        arr = np.where(np.isfinite(arr), arr, 0).astype(arr.dtype)
+    affine = _nifti_affine(path)
+    if affine is None:
+        raise SceneError(f"scan {path!r} could not be read: {itk_message}")
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
+    if np.any(spacing <= 0) or abs(np.linalg.det(affine[:3, :3])) <= 1e-12 * float(np.prod(spacing)):
+        raise SceneError(f"scan {path!r}: its affine is singular ({affine[:3, :3].tolist()}): its voxels have no "
+                         "volume; fix the header's sform or qform")
+    fmt = next(e for e in NIFTI_EXTENSIONS if path.lower().endswith(e)).lstrip(".")
+    return Scan(data=np.ascontiguousarray(arr.transpose(2, 1, 0)), spacing=spacing, origin=affine[:3, 3],
+                direction=affine[:3, :3] / spacing[None, :], source=path, format=fmt)
+
+
+def _data_layout(path: str):
+    """Where an uncompressed NRRD's or MetaImage's voxels lie: (data file, bytes before them), read from the
+    header; None where they are compressed, split over several files, or placed by a skip this does not follow."""
+    low = path.lower()
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return None
+    fields, end = {}, None
+    if low.endswith((".nrrd", ".nhdr")):
+        pos = 0
+        for line in head.split(b"\n"):
+            pos += len(line) + 1
+            text = line.decode("utf-8", "replace").strip()
+            if not text:  # the blank line that ends an attached header
+                end = pos
+                break
+            key, sep, value = text.partition(":")
+            if sep and not text.startswith("#"):
+                fields[key.strip().lower()] = value.lstrip("=").strip()
+        if fields.get("encoding", "").lower() != "raw" or "line skip" in fields or "lineskip" in fields:
+            return None
+        skip = int(fields.get("byte skip", fields.get("byteskip", "0")) or 0)
+        data = fields.get("data file", fields.get("datafile"))
+        if skip < 0 or (data is not None and ("%" in data or data.upper().startswith("LIST"))):  # several files
+            return None
+        if data is None:
+            return (path, end + skip) if end is not None else None
+        return os.path.join(folder, data), skip
+    pos = 0
+    for line in head.split(b"\n"):
+        pos += len(line) + 1
+        key, sep, value = line.decode("utf-8", "replace").partition("=")
+        if not sep:
+            continue
+        key, value = key.strip().lower(), value.strip()
+        fields[key] = value
+        if key == "elementdatafile":
+            end = pos
+            break
+    data = fields.get("elementdatafile")
+    if end is None or data is None or fields.get("compresseddata", "false").lower() == "true" \
+            or int(fields.get("headersize", "0") or 0) != 0 or data.upper().startswith("LIST") or "%" in data:
+        return None
+    return (path, end) if data.upper() == "LOCAL" else (os.path.join(folder, data), 0)
+
+
+def _voxel_bytes(size, components: int, pixel_id: int) -> int:
+    """Bytes of ``size`` voxels of ITK's pixel type ``pixel_id``."""
+    import SimpleITK as sitk
+
+    probe = sitk.GetArrayFromImage(sitk.Image([1] * len(size), pixel_id, components))
+    return int(np.prod(size)) * int(components if probe.ndim > len(size) else 1) * probe.dtype.itemsize
+
+
+def _check_data_size(path: str, size, components: int, pixel_id: int) -> None:
+    """Refuse an uncompressed NRRD or MetaImage whose voxels fill more than its header's sizes say (ITK reads
+    the first ones, silently: a header that lies about the size, e.g. a slice count too small)."""
+    layout = _data_layout(path)
+    if layout is None or not os.path.isfile(layout[0]):
+        return
+    need = _voxel_bytes(size, components, pixel_id)
+    have = os.path.getsize(layout[0]) - layout[1]
+    if have > need:
+        dims = "x".join(str(v) for v in size)
+        raise SceneError(f"scan {path!r}: its header describes {dims} voxels ({need} bytes), but "
+                         f"{layout[0]!r} holds {have} bytes of voxels: a header that lies about the size (the "
+                         "sizes, the type or the byte skip); fix the header")
+
+
+def _unreadable(path: str, said: str) -> str:
+    """The message for a file ITK could not read: what its header describes where that much is readable."""
+    import SimpleITK as sitk
+
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(path)
+    try:
+        reader.ReadImageInformation()
+    except RuntimeError:
+        from rcq.io.scene import not_xml_hint
+
+        hint = not_xml_hint(path, misnamed=True)  # e.g. a .nii that is gzip-compressed (a .nii.gz renamed)
+        return f"scan {path!r} could not be read{hint or ': ' + said}"
+    size = reader.GetSize()
+    need = _voxel_bytes(size, reader.GetNumberOfComponents(), reader.GetPixelID())
+    layout = _data_layout(path)
+    where = ""
+    if layout is not None:
+        where = (f"; {layout[0]!r} does not exist" if not os.path.isfile(layout[0]) else
+                 f"; {layout[0]!r} holds {os.path.getsize(layout[0]) - layout[1]} bytes of voxels")
+    return (f"scan {path!r} could not be read: its header describes {'x'.join(map(str, size))} voxels ({need} "
+            f"bytes) but they could not be read{where}: the file is truncated, or its data file missing or short "
+            f"(ITK: {said})")
+
+
+def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
+    """The DICOM series in ``folder``: the one holding the file ``member`` where given (a slice the user
+    named), else the one with most slices."""
     import SimpleITK as sitk
 
     reader = sitk.ImageSeriesReader()
     series = reader.GetGDCMSeriesIDs(folder)
     if not series:
+        if member is not None:
+            raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)")
         raise SceneError(f"folder {folder!r} holds no DICOM series")
+    if member is not None:
+        mine = os.path.realpath(member)
+        series = [s for s in series if mine in map(os.path.realpath, reader.GetGDCMSeriesFileNames(folder, s))]
+        if not series:
+            raise SceneError(f"scan {member!r}: GDCM finds no series holding this file in its folder")
     if len(series) > 1:
-        # the series with most slices, as viewers pick by default
+        # the series with most slices, as viewers pick by default; said, with how to read another
+        import warnings
+
         series = sorted(series, key=lambda s: -len(reader.GetGDCMSeriesFileNames(folder, s)))
+        listed = "; ".join(f"{_series_label(reader.GetGDCMSeriesFileNames(folder, s))}" for s in series)
+        warnings.warn(f"DICOM folder {folder!r} holds {len(series)} series ({listed}); read the first, with the most "
+                      "slices: to read another, give one of its files (rcq render FOLDER/FILE.dcm)", stacklevel=3)
     files = reader.GetGDCMSeriesFileNames(folder, series[0])
+    positions = _check_slice_spacing(folder, files)
     reader.SetFileNames(files)
-    return _from_sitk(reader.Execute(), folder, "dicom")
+    scan = _from_sitk(reader.Execute(), folder, "dicom")
+    if positions is not None:
+        # ITK stacks the slices along their normal, at the distance between their positions: a gantry tilt
+        # (each slice moved within its plane, as tilted CT acquires them) is lost and the stack stretched.
+        # The slice axis is the step between the slices' own positions instead (a sheared grid: rcq's grids
+        # take any affine), in the files' order, which is the image's.
+        step = LPS_TO_RAS @ ((positions[-1] - positions[0]) / (len(files) - 1))
+        if np.linalg.norm(step - scan.direction[:, 2] * scan.spacing[2]) > 1e-4 * np.linalg.norm(step):
+            spacing, direction = scan.spacing.copy(), scan.direction.copy()
+            spacing[2] = np.linalg.norm(step)
+            direction[:, 2] = step / spacing[2]
+            scan = Scan(data=scan.data, spacing=spacing, origin=LPS_TO_RAS @ positions[0], direction=direction,
+                        source=scan.source, format=scan.format)
+    return scan
+
+
+def _series_label(files) -> str:
+    """``"<description> (N slices, e.g. FILE)"``: a series as a user tells it from the others."""
+    import SimpleITK as sitk
+
+    r = sitk.ImageFileReader()
+    r.SetFileName(files[0])
+    try:
+        r.ReadImageInformation()
+        desc = r.GetMetaData("0008|103e").strip() if r.HasMetaDataKey("0008|103e") else ""
+    except RuntimeError:
+        desc = ""
+    return f"{desc or 'no description'}: {len(files)} slices, e.g. {os.path.basename(files[0])}"
+
+
+def _check_slice_spacing(folder: str, files):
+    """Refuse a series whose slices are not evenly spaced along their normal (a slice missing, or unreadable
+    and left out by GDCM; two at one position): ITK would stack them evenly at the mean spacing, every slice
+    beyond the gap moved, with a warning of its own in its own format. Returns the slices' positions (LPS mm,
+    the files' order), None where fewer than 3 slices or the tags are missing."""
+    import SimpleITK as sitk
+
+    if len(files) < 3:
+        return None
+    positions, normal, where_at = [], None, []
+    for f in files:
+        r = sitk.ImageFileReader()
+        r.SetFileName(f)
+        try:
+            r.ReadImageInformation()
+            pos = [float(v) for v in r.GetMetaData("0020|0032").split("\\")]
+            if normal is None:
+                o = [float(v) for v in r.GetMetaData("0020|0037").split("\\")]
+                normal = np.cross(o[:3], o[3:6])
+        except (RuntimeError, ValueError):  # no position or orientation tags: ITK's reading stands
+            return None
+        where_at.append(pos)
+        positions.append(float(np.dot(pos, normal)))
+    steps = np.abs(np.diff(positions))
+    where = lambda i: (f"slices {i + 1} and {i + 2} in position order ({os.path.basename(files[i])} and "  # noqa: E731
+                       f"{os.path.basename(files[i + 1])})")
+    if steps.min() <= 1e-6 * max(float(steps.max()), 1e-30):
+        raise SceneError(f"DICOM series in {folder!r}: {where(int(np.argmin(steps)))} lie at the same position: "
+                         "a slice repeated (or two series with one ID); remove the copies")
+    worst = int(np.argmax(steps))
+    if steps[worst] > 1.01 * steps.min():
+        raise SceneError(
+            f"DICOM series in {folder!r}: its {len(files)} slices are not evenly spaced ({steps.min():.4g} mm "
+            f"apart, but {steps[worst]:.4g} mm between {where(worst)}): a slice missing or unreadable; stacked "
+            "evenly, every slice beyond would be misplaced. Complete the "
+            "series, or resample it to even spacing first")
+    return np.array(where_at, dtype=np.float64)
+
+
+def _spacing(spacing, source: str) -> np.ndarray:
+    """``spacing`` (one number or x, y, z) as three floats, or a SceneError naming the scan."""
+    try:
+        sp = np.asarray(spacing, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        sp = None
+    if sp is None or sp.size not in (1, 3):
+        raise SceneError(f"scan {source!r}: 'spacing' must be one number or three (x, y, z) in mm (got {spacing!r})")
+    return np.broadcast_to(sp, (3,)).copy()
 
 
 def _plain(data: np.ndarray, source: str, fmt: str, spacing) -> Scan:
-    sp = np.ones(3) if spacing is None else np.broadcast_to(np.asarray(spacing, dtype=np.float64), (3,))
+    sp = np.ones(3) if spacing is None else _spacing(spacing, source)
     return Scan(data=data, spacing=sp, origin=np.zeros(3), direction=np.eye(3), source=source, format=fmt)
 
 
@@ -170,19 +437,37 @@ def _read_vol(path: str) -> np.ndarray:
     return arr[..., 0]
 
 
-def _read_raw(path: str, shape, dtype, byte_order: str, offset: int) -> np.ndarray:
+def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> np.ndarray:
     if shape is None or dtype is None:
+        from rcq.io.scene import not_xml_hint
+
+        hint = not_xml_hint(path)
+        if hint:
+            raise SceneError(f"scan {path!r}: not a known format{hint}")
         raise SceneError(f"scan {path!r}: not a known format ({', '.join(SCAN_EXTENSIONS)} or a DICOM folder); "
                          "to read it as raw voxels give its shape (X, Y, Z) and dtype (e.g. --shape 256,256,128 "
                          "--dtype int16)")
-    if byte_order not in ("little", "big"):
+    if byte_order not in (None, "little", "big"):
         raise SceneError(f"raw: 'byte_order' must be 'little' or 'big' (got {byte_order!r})")
     try:
-        dt = np.dtype(dtype).newbyteorder("<" if byte_order == "little" else ">")
+        dt = np.dtype(dtype)
     except TypeError:
         raise SceneError(f"raw: 'dtype' {dtype!r} is not a NumPy dtype (e.g. uint8, int16, float32)") from None
-    x, y, z = (int(s) for s in shape)
-    if min(x, y, z) < 1 or int(offset) < 0:
+    # a dtype may name its own order (NumPy's '>i2', '<f4'): kept, unless byte_order says the other
+    own = {">": "big", "<": "little"}.get(str(dtype).strip()[:1]) if isinstance(dtype, str) else None
+    if own is None and isinstance(dtype, np.dtype) and dtype.byteorder in "<>":
+        own = "big" if dtype.byteorder == ">" else "little"
+    if own is not None and byte_order is not None and own != byte_order and dt.itemsize > 1:
+        raise SceneError(f"raw: 'dtype' {dtype!r} is {own}-endian but 'byte_order' says {byte_order!r}; give one")
+    order = byte_order or own or "little"
+    dt = dt.newbyteorder("<" if order == "little" else ">")
+    try:
+        x, y, z = (int(s) for s in shape)
+        offset = int(offset)
+    except (TypeError, ValueError):
+        raise SceneError(f"raw {path!r}: 'shape' must be three voxel counts (X, Y, Z) and 'offset' a byte count "
+                         f"(got shape {shape!r}, offset {offset!r})") from None
+    if min(x, y, z) < 1 or offset < 0:
         raise SceneError(f"raw: 'shape' must be three positive voxel counts and 'offset' a byte count >= 0 "
                          f"(got shape {x},{y},{z}, offset {offset})")
     need = x * y * z * dt.itemsize
@@ -199,7 +484,7 @@ def is_scan(path: str) -> bool:
     return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS)
 
 
-def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: str = "little",
+def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: str | None = None,
               offset: int = 0) -> Scan:
     """Read a scan (see the module docstring for the formats and the frame).
 
@@ -209,27 +494,49 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             geometry (``.npy``, ``.vol``, raw); refused for the others, whose
             files carry their own.
         shape, dtype, byte_order, offset: raw files only: (X, Y, Z), a NumPy
-            dtype name, ``little`` or ``big``, bytes to skip.
+            dtype name, ``little`` or ``big`` (default: the dtype's own, as in
+            ``>i2``, else little), bytes to skip.
     """
     if not os.path.exists(path):
         raise SceneError(f"scan {path!r} does not exist")
     low = path.lower()
-    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + (".npy", ".vol")):  # formats with their own layout
+    if low.endswith(".img") and shape is None and dtype is None:  # the voxels of a NIfTI pair (SPM's .hdr/.img)
+        header = next((h for h in (path[:-4] + ".hdr", path[:-4] + ".HDR") if os.path.isfile(h)), None)
+        if header is not None:
+            path, low = header, header.lower()
+    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol")):  # own layout
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
-                                   ("byte_order", byte_order != "little"), ("offset", bool(offset))) if v]
+                                   ("byte_order", byte_order is not None), ("offset", bool(offset))) if v]
         if raw_only:
             raise SceneError(f"scan {path!r} carries its own voxel layout; {', '.join(map(repr, raw_only))} "
                              "describe raw files")
     if os.path.isdir(path):
         scan = _read_dicom_series(path)
+    elif low.endswith(DICOM_EXTENSIONS):
+        scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path)
     elif low.endswith(SITK_EXTENSIONS):
         import SimpleITK as sitk
 
         try:
             img = sitk.ReadImage(path)
         except RuntimeError as exc:
-            raise SceneError(f"scan {path!r} could not be read: {str(exc).strip().splitlines()[-1]}") from None
+            said = str(exc).strip().splitlines()[-1]
+            if low.endswith(NIFTI_EXTENSIONS) and "orthonormal" in said:  # a sheared affine
+                scan = _read_nifti_sheared(path, said)
+                if spacing is not None:
+                    raise SceneError(f"scan {path!r} carries its own voxel spacing; 'spacing' is for .npy, .vol "
+                                     "and raw files") from None
+                return scan
+            raise SceneError(_unreadable(path, said)) from None
+        if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
+            _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
         scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS if low.endswith(e)).lstrip("."))
+        if low.endswith(NIFTI_EXTENSIONS):
+            # ITK takes the qform where the sform's code is not 'scanner' (aligned, Talairach, MNI) and both
+            # are set; nibabel, FSL and SPM take the sform: the affine the README and the Scan promise
+            affine = _nifti_affine(path)
+            if affine is not None:
+                scan = _with_affine(scan, affine)
     elif low.endswith(".npy"):
         try:
             arr = np.load(path, allow_pickle=False)

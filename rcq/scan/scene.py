@@ -91,7 +91,7 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
         light = (f'\n    <emitter type="directional">\n        <vector name="direction" '
                  f'value="{_vec(s.light_direction or light_direction(origin, target, up))}"/>\n'
                  f'        <rgb name="irradiance" value="{s.light:g}"/>\n    </emitter>')
-    width = s.width or s.res
+    width = s.width or "$res"  # square unless a width is given: -D res=N resizes the whole image
     note = f"<!-- {escape(comment).replace('--', '- -')} -->\n" if comment else ""
     return f"""{note}<scene version="3.0.0">
     <default name="spp" value="{s.spp}"/>
@@ -151,8 +151,12 @@ def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: 
     """Write ``path`` (XML) and its data ``data/<stem>.vol`` beside it; returns the .vol's path."""
     folder = os.path.dirname(os.path.abspath(path))
     stem = os.path.splitext(os.path.basename(path))[0]
-    os.makedirs(os.path.join(folder, "data"), exist_ok=True)
     vol = os.path.join(folder, "data", f"{stem}.vol")
+    from rcq.io.images import refuse_folder
+
+    for out in (path, vol):  # both checked before either is written
+        refuse_folder(out)
+    os.makedirs(os.path.join(folder, "data"), exist_ok=True)
     write_vol(vol, scan.data.astype(np.float32))
     text = scene_xml(scan, f"data/{stem}.vol", tf, settings, comment)
     tmp = f"{path}.tmp{os.getpid()}"
