@@ -50,7 +50,8 @@ class Option:
     where used); ``lo``/``hi`` bound numbers (``zero``, if set, names what 0 means
     outside that range: ``"float"``, ``"auto"``); ``affects`` names the caches
     whose content depends on the value; ``traverse``: exposed by ``mi.traverse``
-    (it can change between frames without a new scene or a new kernel)."""
+    (it can change between frames without a new scene or a new kernel); ``hi_open``: ``hi`` itself is
+    refused (the range is ``[lo, hi)``), for the reason ``hi_open`` gives."""
 
     name: str
     type: str
@@ -62,6 +63,7 @@ class Option:
     zero: str = ""
     affects: frozenset = frozenset()
     traverse: bool = False
+    hi_open: str = ""
 
 
 OPTIONS: tuple[Option, ...] = (
@@ -79,7 +81,7 @@ OPTIONS: tuple[Option, ...] = (
            lo=0.5, hi=64.0, affects=frozenset({"table"}), traverse=True),
     Option("termination", "float", 1e-3,
            "early ray termination below this remaining transmittance, in [0, 1); 0 = off", lo=0.0, hi=1.0,
-           traverse=True),
+           hi_open="1 would stop every ray at once", traverse=True),
     Option("tf", "string", "none",
            "transfer function: `none` (physical mode: opacity 1 - exp(-sigma_t scale dt), no emission), "
            "`linear` (`tf_points`), `window` (`tf_lo`, `tf_hi`), `levoy` (`tf_iso`, `tf_radius`), or a `.json` "
@@ -242,11 +244,13 @@ def coerce(opt: Option, value):
         return 0 if opt.type == "integer" else 0.0
     lo = -math.inf if opt.lo is None else opt.lo
     hi = math.inf if opt.hi is None else opt.hi
-    if not lo <= x <= hi:
-        span = f"lie in [{lo:g}, {hi:g}]" if opt.type == "float" else f"be an integer from {lo:g} to {hi:g}"
+    if not (lo <= x < hi if opt.hi_open else lo <= x <= hi):
+        span = (f"lie in [{lo:g}, {hi:g}{')' if opt.hi_open else ']'}" if opt.type == "float" else
+                f"be an integer from {lo:g} to {hi:g}")
         if opt.zero:
             span = f"be 0 ({opt.zero}) or " + span.split(" ", 1)[1]
-        raise OptionError(f"raycast: '{name}' must {span} (got {value!r})")
+        why = f": {opt.hi_open}" if opt.hi_open and x >= hi else ""
+        raise OptionError(f"raycast: '{name}' must {span} (got {value!r}){why}")
     return int(x) if opt.type == "integer" else x
 
 
@@ -483,8 +487,6 @@ class RaycastOptions:
             if why:
                 raise OptionError(f"raycast: 'error_target' chooses the step from a bound on the quadrature "
                                   f"error of order='post' or physical mode; it cannot be used with {why}")
-        if o.termination >= 1.0:
-            raise OptionError("raycast: 'termination' must be below 1 (1 would stop every ray at once)")
         self._check_volume_tf()
 
     def _check_volume_tf(self) -> None:
@@ -510,7 +512,7 @@ def _allowed(o: Option) -> str:
     if o.choices:
         return ", ".join(f"`{c}`" for c in o.choices)
     if o.lo is not None:
-        span = f"{o.lo:g} to {o.hi:g}"
+        span = f"{o.lo:g} to {'below ' if o.hi_open else ''}{o.hi:g}"
         return f"0 ({o.zero}) or {span}" if o.zero else span
     return ""
 
