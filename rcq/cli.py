@@ -255,6 +255,9 @@ def cmd_render(args) -> int:
         io.write_image(out, img, alpha=args.alpha)  # by extension: .png, .jpg
         print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}")
         return 0
+    png = os.path.splitext(out)[0] + ".png"
+    if args.alpha:  # the PNG beside the EXR carries the opacity (refused, before the EXR is written, without it)
+        io.write_image(png, _colour_and_opacity(scene, img), alpha=True)
     if img.shape[2] in (1, 3, 4):
         io.write_exr(out, img)
     else:  # an aov integrator's image: the EXR Mitsuba writes, the film's channels by their names
@@ -262,8 +265,8 @@ def cmd_render(args) -> int:
 
         bitmap = scene.sensors()[0].film().bitmap()
         io.write_exr(out, numpy.array(bitmap), [bitmap.struct_()[i].name for i in range(bitmap.channel_count())])
-    png = os.path.splitext(out)[0] + ".png"
-    io.write_png(png, img)
+    if not args.alpha:
+        io.write_png(png, img)
     print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")
     return 0
 
@@ -483,7 +486,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spp", type=_positive, default=None, help="samples per pixel (default: the scene's)")
     r.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
                    help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8 (see README)")
-    r.add_argument("--alpha", action="store_true", help="PNG with an alpha channel from the volume's opacity")
+    r.add_argument("--alpha", action="store_true",
+                   help="PNG with an alpha channel from the volume's opacity (with an .exr -o: the PNG beside it)")
     _add_scan_flags(r)
     r.add_argument("--orbit", type=_positive, default=0, metavar="N",
                    help="scan only: render N views around the volume into the -o movie (.mp4 or .gif)")

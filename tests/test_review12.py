@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import re
 
+import numpy as np
 import pytest
 
 from rcq import cli
@@ -40,3 +41,28 @@ def test_the_termination_range_printed_is_the_one_enforced(capsys):
         for end in (o.lo, o.hi):
             value = int(end) if o.type == "integer" else end
             assert getattr(RaycastOptions(**needs.get(o.name, {}), **{o.name: value}), o.name) == value
+
+
+def test_alpha_with_an_exr_output_gives_the_png_beside_it_the_opacity(tmp_path, capsys):
+    """``rcq render demo -o x.exr --alpha --raycast opacity_aov=true``: the README says ``--alpha`` writes a
+    PNG whose alpha channel is the volume's opacity, and for an EXR output a PNG is written beside it. That
+    PNG's alpha was 255 in every pixel (16x16 demo: 256 of 256, where the EXR's opacity rounds to 255 in 9
+    and to 0 in 190): ``--alpha`` was dropped without a word for an .exr. Now the PNG beside the EXR has the opacity as
+    its alpha, as ``-o x.png --alpha`` writes it (the same bytes), and without the opacity AOV the command
+    is refused, as for a .png, before anything is written."""
+    from PIL import Image
+
+    from rcq import io
+
+    base = ["render", "demo", "-D", "res=16", "--alpha", "--raycast", "opacity_aov=true"]
+    assert cli.main(base + ["-o", str(tmp_path / "x.exr")]) == 0
+    assert cli.main(base + ["-o", str(tmp_path / "y.png")]) == 0
+    beside = np.asarray(Image.open(tmp_path / "x.png"))
+    opacity = io.read_exr(str(tmp_path / "x.exr"))[..., 3]
+    assert beside.shape == (16, 16, 4) and (opacity < 0.5 / 255).sum() > 100
+    np.testing.assert_array_equal(beside[..., 3], np.round(np.clip(opacity, 0, 1) * 255).astype(np.uint8))
+    np.testing.assert_array_equal(beside, np.asarray(Image.open(tmp_path / "y.png")))
+    capsys.readouterr()
+    assert cli.main(["render", "demo", "-D", "res=16", "--alpha", "-o", str(tmp_path / "z.exr")]) == 2
+    assert "opacity_aov=true" in capsys.readouterr().err
+    assert not (tmp_path / "z.exr").exists() and not (tmp_path / "z.png").exists()
