@@ -564,7 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "fit.json")
     f.add_argument("--poses", default=None, metavar="JSON",
                    help='camera poses instead of the scene\'s sensors: [{"origin": [x,y,z], "target": [x,y,z], '
-                        '"up": [x,y,z], "fov": 30}, ...], one per target')
+                        '"up": [x,y,z], "fov": 30}, ...], one per target (up default [0,0,1], fov 30)')
     f.add_argument("--fit", default="color,alpha", help="what to fit: color, alpha or color,alpha (default both)")
     f.add_argument("--iterations", type=_positive, default=100, help="Adam steps (default 100)")
     f.add_argument("--lr", type=float, default=0.02, help="Adam's learning rate (default 0.02)")

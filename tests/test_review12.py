@@ -66,3 +66,34 @@ def test_alpha_with_an_exr_output_gives_the_png_beside_it_the_opacity(tmp_path, 
     assert cli.main(["render", "demo", "-D", "res=16", "--alpha", "-o", str(tmp_path / "z.exr")]) == 2
     assert "opacity_aov=true" in capsys.readouterr().err
     assert not (tmp_path / "z.exr").exists() and not (tmp_path / "z.png").exists()
+
+
+def test_a_misspelt_pose_key_is_refused_by_name(tmp_path, capsys):
+    """``rcq fit demo target.exr --poses poses.json`` with a pose whose field of view was misspelt
+    (``"fvo": 32``) fitted without a word, from a camera of 30 degrees (the default no document gave), not
+    the 32 asked for; ``"fov": 0`` gave Mitsuba's "The horizontal field of view must be in the range [0,
+    180]!" (0 is in that range), naming neither the pose nor ``--poses``. Now an unknown key is refused,
+    naming it and the keys a pose takes with their defaults, and ``fov`` must lie in (0, 180), naming the
+    pose; the README and ``--help`` give the defaults."""
+    from rcq.analysis.fit import sensors_from_poses
+
+    target = str(tmp_path / "t.exr")
+    assert cli.main(["render", "demo", "-D", "res=8", "-o", target]) == 0
+    pose = {"origin": [2.6, 1.6, 3.2], "target": [0, 0, 0], "up": [0, 1, 0]}
+    for extra, says in (({"fvo": 32}, "fit: pose 1: unknown key(s) 'fvo'; a pose takes 'origin', 'target', 'up' "
+                                      "(default [0, 0, 1]) and 'fov' (degrees, default 30)"),
+                        ({"fov": 0}, "fit: pose 1: 'fov' must be a number of degrees in (0, 180) (got 0)"),
+                        ({"fov": "wide"}, "fit: pose 1: 'fov' must be a number of degrees in (0, 180) (got 'wide')")):
+        poses = tmp_path / "poses.json"
+        poses.write_text(__import__("json").dumps([{**pose, **extra}]))
+        capsys.readouterr()
+        rc = cli.main(["fit", "demo", target, "-D", "res=8", "--poses", str(poses), "-o", str(tmp_path / "fit"),
+                       "--iterations", "1", "-q"])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.strip() == f"rcq: error: {says}", err
+    assert not (tmp_path / "fit").exists()
+    import mitsuba as mi
+
+    like = mi.load_dict({"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8}})
+    (sensor,) = sensors_from_poses([{**pose, "fov": 32}], like)
+    assert mi.traverse(sensor)["x_fov"][0] == pytest.approx(32.0)

@@ -129,6 +129,10 @@ def check_target(img, sensor, name: str = "target") -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
+#: the keys of a ``--poses`` entry
+POSE_KEYS = ("origin", "target", "up", "fov")
+
+
 def sensors_from_poses(poses, like) -> list:
     """Sensors (perspective, the film and sampler of ``like``) at the given poses:
     dicts with ``origin``, ``target``, ``up`` and optionally ``fov`` (degrees)."""
@@ -139,7 +143,18 @@ def sensors_from_poses(poses, like) -> list:
             origin, target = pose["origin"], pose["target"]
         except (KeyError, TypeError):
             raise OptionError(f"fit: pose {i + 1} needs 'origin' and 'target' (and optionally 'up', 'fov')") from None
+        stray = sorted(set(pose) - set(POSE_KEYS))
+        if stray:  # a misspelt 'fov' or 'up' would take its default without a word
+            raise OptionError(f"fit: pose {i + 1}: unknown key(s) {', '.join(map(repr, stray))}; a pose takes "
+                              "'origin', 'target', 'up' (default [0, 0, 1]) and 'fov' (degrees, default 30)")
         up = pose.get("up", [0, 0, 1])
+        fov = pose.get("fov", 30.0)
+        try:
+            ok = not isinstance(fov, bool) and 0.0 < float(fov) < 180.0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise OptionError(f"fit: pose {i + 1}: 'fov' must be a number of degrees in (0, 180) (got {fov!r})")
         try:
             o, t, u = (np.asarray(v, dtype=np.float64).reshape(3) for v in (origin, target, up))
         except (TypeError, ValueError):
@@ -151,7 +166,7 @@ def sensors_from_poses(poses, like) -> list:
             raise OptionError(f"fit: pose {i + 1}: 'target' must differ from 'origin' and 'up' must not be along the "
                               f"view (got origin {o.tolist()}, target {t.tolist()}, up {u.tolist()})")
         out.append(mi.load_dict({
-            "type": "perspective", "fov": float(pose.get("fov", 30.0)),
+            "type": "perspective", "fov": float(fov),
             "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=up),
             "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
             "sampler": {"type": "independent", "sample_count": 1},
