@@ -97,3 +97,16 @@ def test_a_misspelt_pose_key_is_refused_by_name(tmp_path, capsys):
     like = mi.load_dict({"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8}})
     (sensor,) = sensors_from_poses([{**pose, "fov": 32}], like)
     assert mi.traverse(sensor)["x_fov"][0] == pytest.approx(32.0)
+
+
+def test_the_readme_scenes_section_names_every_bundled_scene():
+    """The README's "Scenes" section listed six scenes (demo, layers, iso, fog, selfocc, absorb), while
+    ``rcq scenes`` writes eight and ``rcq render NAME`` takes each: ``scatter`` (the scene the README's
+    compare section names for single scattering) and ``mni`` (the study's real scan) were missing. Now the
+    section names every scene of ``rcq.scenes.names()``."""
+    import rcq.scenes
+
+    text = open(README, encoding="utf-8").read()
+    section = text.split("## Scenes (`scenes/`)", 1)[1].split("\n## ", 1)[0]
+    missing = [n[:-4] for n in rcq.scenes.names() if f"`{n[:-4]}`" not in section]
+    assert not missing, missing
