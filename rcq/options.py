@@ -89,18 +89,19 @@ OPTIONS: tuple[Option, ...] = (
     Option("tf_points", "string", None,
            "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing, colour and "
            "opacity per voxel length in [0, 1]", affects=_TF),
-    Option("tf_lo", "float", None, "lower end of a `window` TF's window", affects=_TF, traverse=True),
+    Option("tf_lo", "float", None, "lower end of a `window` TF's window (at most `tf_hi`)", affects=_TF,
+           traverse=True),
     Option("tf_hi", "float", None, "upper end of a `window` TF's window", affects=_TF, traverse=True),
     Option("tf_color", "rgb", (1.0, 1.0, 1.0), "colour inside a `window` TF's window, or of a `levoy` TF",
-           affects=_TF, traverse=True),
+           lo=0.0, hi=1.0, affects=_TF, traverse=True),
     Option("tf_alpha", "float", 1.0, "opacity per voxel length inside the window (`window`) or on the "
            "iso-surface (`levoy`)", lo=0.0, hi=1.0, affects=_TF, traverse=True),
     Option("tf_outside_color", "rgb", (0.0, 0.0, 0.0), "colour outside a `window` TF's window (opacity 0 there)",
-           affects=_TF, traverse=True),
+           lo=0.0, hi=1.0, affects=_TF, traverse=True),
     Option("tf_iso", "float", None, "iso-value of a `levoy` TF (2D: value and gradient magnitude, Levoy 1988)",
            affects=_TF, traverse=True),
-    Option("tf_radius", "float", 1.0, "`levoy`: opacity falls to 0 this many voxels from the iso-surface",
-           affects=_TF, traverse=True),
+    Option("tf_radius", "float", 1.0, "`levoy`: opacity falls to 0 this many voxels from the iso-surface "
+           "(> 0)", affects=_TF, traverse=True),
     Option("shading", "string", "none",
            "`none` (no gradient or lighting work in the kernel) or `phong`: two-sided Blinn-Phong with normals "
            "from central differences of the data, lit by the scene's `directional` and `point` emitters",
@@ -228,6 +229,8 @@ def coerce(opt: Option, value):
             rgb *= 3
         if len(rgb) != 3 or not all(math.isfinite(x) for x in rgb):
             raise _fail(name, "one or three finite numbers", value)
+        if opt.lo is not None and not all(opt.lo <= x <= opt.hi for x in rgb):
+            raise _fail(name, f"one or three numbers in [{opt.lo:g}, {opt.hi:g}]", value)
         return tuple(rgb)
     # float, integer
     if isinstance(value, (bool, np.bool_)):  # a bool is an int to Python: <boolean ... value="true"/> would be 1
@@ -512,7 +515,7 @@ def _allowed(o: Option) -> str:
     if o.choices:
         return ", ".join(f"`{c}`" for c in o.choices)
     if o.lo is not None:
-        span = f"{o.lo:g} to {'below ' if o.hi_open else ''}{o.hi:g}"
+        span = f"{o.lo:g} to {'below ' if o.hi_open else ''}{o.hi:g}" + (" each" if o.type == "rgb" else "")
         return f"0 ({o.zero}) or {span}" if o.zero else span
     return ""
 

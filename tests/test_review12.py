@@ -33,13 +33,13 @@ def test_the_termination_range_printed_is_the_one_enforced(capsys):
     assert rc == 2 and err.startswith("rcq: error: raycast: 'termination' must lie in [0, 1) (got 1.0)"), err
     # every other numeric option takes both ends of the range the table prints (a TF or a mode where needed)
     window = {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}
-    needs = {"tf_alpha": window, "preintegration_table": {**window, "order": "preintegrated"},
-             "storage_bits": {**window, "order": "pre"}}
+    needs = {"tf_alpha": window, "tf_color": window, "tf_outside_color": window,
+             "storage_bits": {**window, "order": "pre"}, "preintegration_table": {**window, "order": "preintegrated"}}
     for o in BY_NAME.values():
         if o.lo is None or o.hi_open:
             continue
         for end in (o.lo, o.hi):
-            value = int(end) if o.type == "integer" else end
+            value = int(end) if o.type == "integer" else (end,) * 3 if o.type == "rgb" else end
             assert getattr(RaycastOptions(**needs.get(o.name, {}), **{o.name: value}), o.name) == value
 
 
@@ -110,3 +110,20 @@ def test_the_readme_scenes_section_names_every_bundled_scene():
     section = text.split("## Scenes (`scenes/`)", 1)[1].split("\n## ", 1)[0]
     missing = [n[:-4] for n in rcq.scenes.names() if f"`{n[:-4]}`" not in section]
     assert not missing, missing
+
+
+def test_a_window_tfs_colours_have_their_range_in_the_table_and_the_option_named(capsys):
+    """``tf_color`` and ``tf_outside_color`` had an empty "allowed" column in the README's option table, so a
+    user gave a window TF a brighter-than-white colour (``--raycast tf_color=2,0,0`` on ``iso``): refused with
+    "transfer function: 'color' must lie in [0, 1]", a range no table gave and a name the user had not
+    written; ``tf_radius`` (refused at 0 and below) gave no range either. Now both colours are declared
+    0 to 1 each (the table says so and the refusal names 'tf_color'), and tf_radius's text says > 0."""
+    table = markdown_table()
+    assert "| `tf_color` | rgb | 0 to 1 each |" in table and "| `tf_outside_color` | rgb | 0 to 1 each |" in table
+    assert "(> 0)" in table.split("| `tf_radius` |", 1)[1].split("\n", 1)[0]
+    rc = cli.main(["render", "iso", "-D", "res=8", "--raycast", "tf_color=2,0,0", "-o", "/nonexistent/x.exr"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("rcq: error: raycast: 'tf_color' must be one or three numbers in [0, 1] "
+                                      "(got '2,0,0')"), err
+    with pytest.raises(OptionError, match="'tf_outside_color' must be one or three numbers in"):
+        RaycastOptions(tf="window", tf_lo=0.2, tf_hi=0.4, tf_outside_color=-0.5)
