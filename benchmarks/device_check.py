@@ -362,8 +362,10 @@ def _fit(variant: str, res: int, iterations: int) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--variant", default="cuda_ad_rgb")
-    ap.add_argument("--quick", action="store_true", help="small sizes (a dry run on the CPU)")
+    ap.add_argument("--variant", default="cuda_ad_rgb", help="the variant checked against llvm_ad_rgb (default "
+                    "cuda_ad_rgb; llvm_ad_rgb: a dry run on the CPU)")
+    ap.add_argument("--quick", action="store_true", help="small sizes (with --variant llvm_ad_rgb: a quick dry run "
+                    "on the CPU)")
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
@@ -378,7 +380,8 @@ def main(argv=None) -> int:
         import drjit as dr
 
         if args.variant.startswith("cuda") and not dr.has_backend(dr.JitBackend.CUDA):
-            print("device_check: no CUDA device or driver on this machine")
+            print("device_check: no CUDA device or driver on this machine (a dry run on the CPU: --variant "
+                  "llvm_ad_rgb --quick)")
             return 2
     except Exception as exc:  # a broken driver: say so, never abort
         print(f"device_check: CUDA unusable: {exc}")

@@ -127,3 +127,22 @@ def test_a_window_tfs_colours_have_their_range_in_the_table_and_the_option_named
                                       "(got '2,0,0')"), err
     with pytest.raises(OptionError, match="'tf_outside_color' must be one or three numbers in"):
         RaycastOptions(tf="window", tf_lo=0.2, tf_hi=0.4, tf_outside_color=-0.5)
+
+
+def test_device_checks_help_and_refusal_give_the_cpu_dry_run_that_works():
+    """``python benchmarks/device_check.py --help`` said ``--quick``: "small sizes (a dry run on the CPU)";
+    run as the help says on a machine without a GPU, ``device_check.py --quick`` printed "device_check: no
+    CUDA device or driver on this machine" and exited 2: the dry run needs ``--variant llvm_ad_rgb`` too
+    (as the script's docstring and BENCHMARKS.md say). Now the help of ``--quick`` and ``--variant`` and
+    the refusal name the command that does the dry run."""
+    import subprocess
+    import sys
+
+    script = os.path.join(os.path.dirname(README), "benchmarks", "device_check.py")
+    help_text = subprocess.run([sys.executable, script, "--help"], capture_output=True, text=True, timeout=60).stdout
+    assert "with --variant llvm_ad_rgb: a quick dry run on the CPU" in " ".join(help_text.split())
+    import drjit as dr
+
+    if not dr.has_backend(dr.JitBackend.CUDA):
+        proc = subprocess.run([sys.executable, script, "--quick"], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and "--variant llvm_ad_rgb --quick" in proc.stdout, proc.stdout
