@@ -385,13 +385,27 @@ def cmd_bits(args) -> int:
     return 0
 
 
+def _fit_start(text: str) -> list[float]:
+    """``fit --start COLOR,OPACITY``: two numbers in [0, 1], else the three forms ``--start`` takes."""
+    from rcq.errors import OptionError
+
+    try:
+        vals = [float(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        vals = []
+    if len(vals) != 2 or not all(0.0 <= v <= 1.0 for v in vals):
+        raise OptionError(f"--start must be 'flat', 'scene' or COLOR,OPACITY (two numbers in [0, 1], e.g. 0.5,0.05; "
+                          f"got {text!r})")
+    return vals
+
+
 def cmd_fit(args) -> int:
     from rcq.analysis import progress
     from rcq.analysis.fit import run_fit
 
     _start(args)
     opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
-    start = args.start if args.start in ("flat", "scene") else _numbers("--start", args.start, (2,))
+    start = args.start if args.start in ("flat", "scene") else _fit_start(args.start)
     with progress.bar(args.iterations, "fit", unit="iteration") as bar:
         def step(loss):
             bar.set_postfix_str(f"loss {loss:.3g}")

@@ -146,3 +146,23 @@ def test_device_checks_help_and_refusal_give_the_cpu_dry_run_that_works():
     if not dr.has_backend(dr.JitBackend.CUDA):
         proc = subprocess.run([sys.executable, script, "--quick"], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and "--variant llvm_ad_rgb --quick" in proc.stdout, proc.stdout
+
+
+def test_fits_start_says_the_forms_it_takes(tmp_path, capsys):
+    """``rcq fit demo t.exr --start flatt`` (``flat`` misspelt) said "--start expects numbers separated by
+    commas (got 'flatt')", as if only numbers were taken, and ``--start 2,0.5`` (a colour above 1) was
+    refused by the TF ("transfer function: control point 1 (value 0): r must lie in [0, 1] (got 2)"),
+    naming neither ``--start`` nor its range. Now both name the three forms ``--start`` takes (``flat``,
+    ``scene``, COLOR,OPACITY in [0, 1]), before anything is written; 0.5,0.05 still fits."""
+    target = str(tmp_path / "t.exr")
+    assert cli.main(["render", "demo", "-D", "res=8", "-o", target]) == 0
+    for start in ("flatt", "2,0.5", "0.5"):
+        capsys.readouterr()
+        rc = cli.main(["fit", "demo", target, "-D", "res=8", "--start", start, "-o", str(tmp_path / "fit"),
+                       "--iterations", "1", "-q"])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.startswith("rcq: error: --start must be 'flat', 'scene' or COLOR,OPACITY (two "
+                                          f"numbers in [0, 1], e.g. 0.5,0.05; got '{start}')"), err
+    assert not (tmp_path / "fit").exists()
+    assert cli.main(["fit", "demo", target, "-D", "res=8", "--start", "0.5,0.05", "-o", str(tmp_path / "fit"),
+                     "--iterations", "1", "-q"]) == 0
