@@ -166,3 +166,20 @@ def test_fits_start_says_the_forms_it_takes(tmp_path, capsys):
     assert not (tmp_path / "fit").exists()
     assert cli.main(["fit", "demo", target, "-D", "res=8", "--start", "0.5,0.05", "-o", str(tmp_path / "fit"),
                      "--iterations", "1", "-q"]) == 0
+
+
+def test_a_raw_file_without_its_layout_is_told_what_is_missing(tmp_path, capsys):
+    """``rcq render ct.raw --dtype int16 -o x.png`` (the shape forgotten) said "scan 'ct.raw': not a known
+    format (.nii, ..., .raw, .img, .bin, .dat or a DICOM folder)": a list that names .raw, for a .raw file.
+    Now the refusal says raw voxels need their layout and which of shape and dtype is missing."""
+    path = tmp_path / "ct.raw"
+    np.zeros((4, 3, 2), dtype="<i2").tofile(path)
+    for flags, missing in ((["--dtype", "int16"], "its shape is missing"), (["--shape", "2,3,4"], "its dtype is "
+                           "missing"), ([], "its shape and dtype are missing")):
+        capsys.readouterr()
+        assert cli.main(["render", str(path), "-o", str(tmp_path / "x.png"), "--res", "8", *flags]) == 2
+        err = capsys.readouterr().err
+        assert "not a known format" not in err and f"raw voxels (.raw, .img, .bin, .dat) need their layout, and " \
+            f"{missing}: give the shape (X, Y, Z) and the dtype (e.g. --shape 256,256,128 --dtype int16)" in err, err
+    assert cli.main(["render", str(path), "-o", str(tmp_path / "x.png"), "--res", "8", "--shape", "2,3,4",
+                     "--dtype", "int16"]) == 0

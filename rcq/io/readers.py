@@ -45,7 +45,8 @@ from rcq.errors import SceneError
 #: ITK's physical space is LPS; RAS flips x and y.
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0])
 SITK_EXTENSIONS = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
-SCAN_EXTENSIONS = SITK_EXTENSIONS + (".npy", ".vol", ".raw", ".img", ".bin", ".dat")
+RAW_EXTENSIONS = (".raw", ".img", ".bin", ".dat")
+SCAN_EXTENSIONS = SITK_EXTENSIONS + (".npy", ".vol") + RAW_EXTENSIONS
 
 
 @dataclass
@@ -171,10 +172,11 @@ def _read_vol(path: str) -> np.ndarray:
 
 
 def _read_raw(path: str, shape, dtype, byte_order: str, offset: int) -> np.ndarray:
-    if shape is None or dtype is None:
-        raise SceneError(f"scan {path!r}: not a known format ({', '.join(SCAN_EXTENSIONS)} or a DICOM folder); "
-                         "to read it as raw voxels give its shape (X, Y, Z) and dtype (e.g. --shape 256,256,128 "
-                         "--dtype int16)")
+    if shape is None or dtype is None:  # (only raw's extensions come here: the others have readers of their own)
+        missing = " and ".join(n for n, v in (("shape", shape), ("dtype", dtype)) if v is None)
+        raise SceneError(f"scan {path!r}: raw voxels ({', '.join(RAW_EXTENSIONS)}) need their layout, and its "
+                         f"{missing} {'are' if ' and ' in missing else 'is'} missing: give the shape (X, Y, Z) and "
+                         "the dtype (e.g. --shape 256,256,128 --dtype int16)")
     if byte_order not in ("little", "big"):
         raise SceneError(f"raw: 'byte_order' must be 'little' or 'big' (got {byte_order!r})")
     try:

@@ -147,7 +147,7 @@ def test_raw_big_endian_and_vol(tmp_path):
     np.testing.assert_array_equal(back.data, orig.data)
     with pytest.raises(SceneError, match="needs 67650 bytes"):
         read_scan(str(raw), shape=orig.shape_xyz, dtype="int16", byte_order="big")
-    with pytest.raises(SceneError, match="give its shape"):
+    with pytest.raises(SceneError, match="give the shape"):
         read_scan(str(raw))
     vol = str(tmp_path / "scan.vol")
     write_vol(vol, orig.data)
