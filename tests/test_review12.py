@@ -183,3 +183,28 @@ def test_a_raw_file_without_its_layout_is_told_what_is_missing(tmp_path, capsys)
             f"{missing}: give the shape (X, Y, Z) and the dtype (e.g. --shape 256,256,128 --dtype int16)" in err, err
     assert cli.main(["render", str(path), "-o", str(tmp_path / "x.png"), "--res", "8", "--shape", "2,3,4",
                      "--dtype", "int16"]) == 0
+
+
+def test_a_preset_file_given_as_a_scenes_tf_says_what_to_do(tmp_path, capsys):
+    """The README names the presets' files (``rcq/scan/presets/*.json``) and says a TF JSON file can be a
+    scene's ``tf``. A user gave ``--raycast tf=.../ct-bone.json`` to an XML scene and got "transfer function
+    JSON must be an object with a 'type' of 'linear', ...": the file has no 'type' because it is a preset
+    (its TF under 'tf'), which the message did not say. Now the refusal says it is a preset, for
+    ``--preset`` on a scan, and what a scene takes instead (the preset's 'tf' object as a file of its own;
+    for a data-relative preset, render the scan with ``--preset``); following the advice renders."""
+    import json
+
+    import rcq.scan.presets as presets
+
+    folder = os.path.dirname(presets.__file__)
+    for name, says in (("ct-bone", "save the preset's 'tf' object as a file of its own"),
+                       ("mr-generic", "this preset's values are percentiles of a scan's voxels, so render the "
+                                      "scan with --preset")):
+        capsys.readouterr()
+        rc = cli.main(["render", "demo", "-D", "res=8", "--raycast", f"tf={folder}/presets/{name}.json",
+                       "-o", str(tmp_path / "x.png")])
+        err = capsys.readouterr().err
+        assert rc == 2 and "this is a preset (a TF under 'tf', with 'units')" in err and says in err, err
+    own = tmp_path / "bone_tf.json"
+    own.write_text(json.dumps(json.load(open(f"{folder}/presets/ct-bone.json", encoding="utf-8"))["tf"]))
+    assert cli.main(["render", "demo", "-D", "res=8", "--raycast", f"tf={own}", "-o", str(tmp_path / "x.png")]) == 0

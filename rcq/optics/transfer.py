@@ -532,6 +532,13 @@ _JSON_NOTES = ("name", "description", "source", "comment")
 def from_json(obj: dict) -> TransferFunction:
     """A TF from its JSON form (see the module docstring)."""
     kinds = "'linear', 'window', 'levoy', 'color_opacity', 'colormap', 'window_level'"
+    if isinstance(obj, dict) and "type" not in obj and "tf" in obj:  # a preset file (rcq/scan/presets/*.json)
+        units = obj.get("units", "data")
+        raise OptionError("transfer function JSON: this is a preset (a TF under 'tf', with 'units'), which rcq render "
+                          "--preset takes for a scan; a scene's 'tf' takes a TF object itself, in data units: "
+                          + ("save the preset's 'tf' object as a file of its own" if units == "data" else
+                             f"this preset's values are {units}s of a scan's voxels, so render the scan with --preset "
+                             "or write its scene with rcq scene --preset"))
     if not isinstance(obj, dict) or "type" not in obj:
         raise OptionError(f"transfer function JSON must be an object with a 'type' of {kinds}")
     kind = obj["type"]
