@@ -157,6 +157,24 @@ def _scan_options(args) -> dict:
     return kw
 
 
+def _raycast(args, scene_file: str | None = None) -> dict:
+    """``--raycast`` as typed values; a name that is no raycast option but a ``<default>`` of the scene is
+    refused with the ``-D`` that fills it."""
+    given = _defines(args.raycast, "--raycast")
+    opts = {k: _typed(v) for k, v in given.items()}
+    if scene_file is not None:
+        from rcq.errors import OptionError
+        from rcq.io.scene import scene_defaults
+        from rcq.options import BY_NAME
+
+        defaults = [k for k in opts if k not in BY_NAME and k in scene_defaults(scene_file)]
+        if defaults:
+            raise OptionError(f"--raycast {', '.join(map(repr, defaults))}: not a raycast option but a <default> "
+                              f"of {os.path.basename(scene_file)!r}: fill it with "
+                              + " ".join(f"-D {k}={given[k]}" for k in defaults))
+    return opts
+
+
 def _numbers(flag: str, text: str, counts) -> list[float]:
     from rcq.errors import OptionError
 
@@ -182,7 +200,7 @@ def _render_scan(args) -> int:
                           "(.mp4, .gif) have no alpha channel: leave --alpha out")
     if args.fps is not None and not args.orbit:
         raise OptionError("--fps is the frame rate of an --orbit movie; give --orbit N (or leave --fps out)")
-    raycast = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
+    raycast = _raycast(args)
     opts = _scan_options(args)
     if args.alpha and any(opts["background"]):
         raise OptionError("--alpha needs a black --background (the colour is un-premultiplied by the "
@@ -233,8 +251,9 @@ def cmd_render(args) -> int:
     if ext not in (".exr", ".png", ".jpg", ".jpeg"):
         raise OptionError(f"-o must name an .exr (a .png is written beside it), .png or .jpg file (got {out!r})")
     _start(args)
-    opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
-    scene = load_scene_with(_scene_file(args.scene), _defines(args.define))
+    path = _scene_file(args.scene)
+    opts = _raycast(args, path)
+    scene = load_scene_with(path, _defines(args.define))
     if opts:
         renderer = getattr(scene.integrator(), "renderer", None)
         if renderer is None:
@@ -331,8 +350,9 @@ def cmd_compare(args) -> int:
     from rcq.analysis.compare import format_table, run_compare
 
     _start(args)
-    opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
-    res = run_compare(_scene_file(args.scene), args.output, res=args.res, quick=args.quick,
+    path = _scene_file(args.scene)
+    opts = _raycast(args, path)
+    res = run_compare(path, args.output, res=args.res, quick=args.quick,
                       defines=_defines(args.define), raycast_options=opts, progress=_say(args))
     print(format_table(res))
     verdict = res["agreement"]
@@ -404,14 +424,15 @@ def cmd_fit(args) -> int:
     from rcq.analysis.fit import run_fit
 
     _start(args)
-    opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
+    path = _scene_file(args.scene)
+    opts = _raycast(args, path)
     start = args.start if args.start in ("flat", "scene") else _fit_start(args.start)
     with progress.bar(args.iterations, "fit", unit="iteration") as bar:
         def step(loss):
             bar.set_postfix_str(f"loss {loss:.3g}")
             bar.update()
 
-        out = run_fit(_scene_file(args.scene), args.targets, args.output, poses=args.poses,
+        out = run_fit(path, args.targets, args.output, poses=args.poses,
                       defines=_defines(args.define), raycast_options=opts,
                       parts=[p.strip() for p in args.fit.split(",")], iterations=args.iterations, lr=args.lr,
                       spp=args.spp, entries=args.entries, start=start, progress=step)

@@ -208,3 +208,24 @@ def test_a_preset_file_given_as_a_scenes_tf_says_what_to_do(tmp_path, capsys):
     own = tmp_path / "bone_tf.json"
     own.write_text(json.dumps(json.load(open(f"{folder}/presets/ct-bone.json", encoding="utf-8"))["tf"]))
     assert cli.main(["render", "demo", "-D", "res=8", "--raycast", f"tf={own}", "-o", str(tmp_path / "x.png")]) == 0
+
+
+def test_an_option_given_to_the_wrong_flag_is_told_the_right_one(tmp_path, capsys):
+    """The README: ``-D`` fills the scene's defaults, ``--raycast`` sets raycast's options. A user swapped
+    them. ``rcq render demo -D samples_per_voxel=8`` said the scene has no such default and listed them,
+    but not that ``samples_per_voxel`` is a raycast option nor the flag that sets it; ``--raycast f=8``
+    said "unknown option(s) 'f'; known: ..." (34 names), not that ``f`` is the scene's default. Now each
+    refusal names the other flag with the user's value (``--raycast samples_per_voxel=8``, for a sweep
+    ``--param``; ``-D f=8``), and following the advice renders."""
+    out = str(tmp_path / "x.png")
+    for argv, says in ((["-D", "samples_per_voxel=8"], "'samples_per_voxel' is a raycast option, not a default: "
+                                                       "--raycast samples_per_voxel=8 (rcq sweep: --param "
+                                                       "samples_per_voxel=8; Python: set_options)"),
+                       (["--raycast", "f=8"], "rcq: error: --raycast 'f': not a raycast option but a <default> of "
+                                              "'demo.xml': fill it with -D f=8")):
+        capsys.readouterr()
+        assert cli.main(["render", "demo", "-D", "res=8", *argv, "-o", out]) == 2
+        err = capsys.readouterr().err
+        assert says in err, err
+    assert cli.main(["render", "demo", "-D", "res=8", "--raycast", "samples_per_voxel=8", "-o", out]) == 0
+    assert cli.main(["render", "demo", "-D", "res=8", "-D", "f=8", "-o", out]) == 0

@@ -84,9 +84,17 @@ def check_defines(path: str, defines: dict) -> None:
             used |= set(re.findall(r"\$(\w+)", fh.read()))
     unknown = [k for k in defines if k not in declared and k not in used]
     if unknown:
+        from rcq.options import BY_NAME
+
         have = ", ".join(f"{k}={v}" for k, v in declared.items()) or "none"
+        options = [k for k in unknown if k in BY_NAME]  # meant for the integrator, not the XML's defaults
+        pairs = [f"{k}={defines[k]}" for k in options]
+        hint = ("; " + ", ".join(map(repr, options)) + (" is a raycast option" if len(options) == 1 else
+                                                         " are raycast options")
+                + ", not a default: --raycast " + " --raycast ".join(pairs) + " (rcq sweep: --param "
+                + " --param ".join(pairs) + "; Python: set_options)") if options else ""
         raise SceneError(f"scene {os.path.basename(path)!r} has no default {', '.join(map(repr, unknown))} "
-                         f"(Mitsuba: found unused parameters); its defaults: {have}")
+                         f"(Mitsuba: found unused parameters); its defaults: {have}{hint}")
 
 
 def scene_files(path: str, defaults: dict) -> list[str]:
