@@ -229,3 +229,36 @@ def test_an_option_given_to_the_wrong_flag_is_told_the_right_one(tmp_path, capsy
         assert says in err, err
     assert cli.main(["render", "demo", "-D", "res=8", "--raycast", "samples_per_voxel=8", "-o", out]) == 0
     assert cli.main(["render", "demo", "-D", "res=8", "-D", "f=8", "-o", out]) == 0
+
+
+def test_the_empty_image_warning_holds_for_the_order_rendered(tmp_path, capsys):
+    """``rcq render layers`` (the bundled fig. 3 scene, ``order="post"``) warned "no voxel falls where the
+    transfer function has opacity: the image will be empty", while the image showed the layer (32x32: 30 %
+    of the pixels above 0.01): the check classified the voxels alone, as ``pre`` does, whereas ``post``
+    classifies the values trilinear between them (the window [69.2, 70.8] lies between the voxel values 69
+    and 71: the README's "resample then classify shows the layer"). Now, under ``post`` and
+    ``preintegrated``, where some cell's range of voxel values meets the TF's opacity, the warning says that
+    only interpolated values reach it, in what share of the cells (3.1 % here), and that ``pre`` shows
+    nothing; "the image will be empty" is said where no cell reaches it, and under ``pre`` (whose layers
+    image is 0) by the voxels, as before."""
+    from rcq import io
+    from rcq.optics import transfer
+    from rcq.scan.check import tf_warnings
+
+    empty = "the image will be empty"
+    between = "only values interpolated between voxels reach it (in 3.1% of the cells)"
+    for order, warned in (("post", False), ("pre", True)):
+        out = str(tmp_path / f"{order}.exr")
+        capsys.readouterr()
+        assert cli.main(["render", "layers", "-D", "res=32", "-D", f"order={order}", "-o", out]) == 0
+        err = capsys.readouterr().err
+        lit = float((io.read_exr(out)[..., :3].max(-1) > 0.01).mean())
+        assert (empty in err) == warned and (between in err) != warned and (lit == 0.0) == warned, (order, lit, err)
+    v = np.add.outer(np.arange(8), np.arange(8))[None].repeat(4, 0) * 2.0 + 1  # odd values 1 to 29
+    window = transfer.WindowTF(7.2, 8.8)  # between the voxel values 7 and 9
+    assert [w for w in tf_warnings(v, window) if "interpolated between voxels" in w and empty not in w]
+    assert [w for w in tf_warnings(v, window, interpolated=False) if empty in w]
+    assert [w for w in tf_warnings(v, transfer.WindowTF(40.0, 50.0)) if "nor any value between neighbouring "
+            "voxels: the image will be empty" in w]  # above every value
+    ramp = transfer.LinearTF([[0, 1, 1, 1, 0], [6, 1, 1, 1, 0], [6.5, 1, 1, 1, 0.5], [7, 1, 1, 1, 0], [99, 1, 1, 1, 0]])
+    assert not [w for w in tf_warnings(v, ramp) if empty in w]  # opacity only near 6.5, a control point in (5, 7)

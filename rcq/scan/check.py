@@ -4,7 +4,12 @@
 opacity, on the voxels themselves (a strided subset of at most about four
 million for large grids), and says, with the data's range and the TF's:
 
-* no voxel falls where the TF has opacity: the image is empty;
+* no voxel falls where the TF has opacity: the image is empty, unless
+  (``interpolated``: ``order="post"`` and ``"preintegrated"``, whose samples
+  are trilinear between voxels) some cell's range of voxel values meets the
+  TF's opacity, as a thin window between two voxel values shows with
+  ``post`` and not with ``pre`` (the report's fig. 3): then the warning says
+  so, with the share of such cells;
 * every voxel on the grid's faces is nearly opaque (opacity per voxel
   length >= :data:`OPAQUE`): each ray stops at the first voxel it meets and
   the image is the box's surface;
@@ -59,8 +64,35 @@ def _opaque_span(tf) -> str:
     return ", ".join(parts)
 
 
-def tf_warnings(data: np.ndarray, tf) -> list[str]:
-    """Warnings (empty when the TF and the data fit) for a (Z, Y, X) grid and a 1D TF."""
+def _cells_reaching_opacity(data: np.ndarray, tf) -> float:
+    """The share of the cells (2x2x2 voxels) that hold, between their smallest and largest voxel, a value
+    where ``tf`` has opacity: the trilinear interpolant takes every value of that range in the cell. The
+    TF's opacity is piecewise linear (a window's: constant on [lo, hi]), so it is positive somewhere in
+    [m, M] iff it is at m, at M, or at a control point (a window's end) inside. Slabs of z keep the memory
+    small."""
+    if isinstance(tf, transfer.WindowTF):
+        knots = np.array([tf.lo, tf.hi] if tf.alpha > 0 else [])
+    else:
+        knots = tf.points[tf.points[:, 4] > 0, 0]
+    if data.ndim != 3 or min(data.shape) < 2:
+        return 0.0
+    hit = total = 0
+    for z0 in range(0, data.shape[0] - 1, 32):
+        slab = data[z0:z0 + 33].astype(np.float64)
+        corners = [slab[i:slab.shape[0] - 1 + i, j:slab.shape[1] - 1 + j, k:slab.shape[2] - 1 + k]
+                   for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+        m, M = np.minimum.reduce(corners).ravel(), np.maximum.reduce(corners).ravel()
+        reach = (tf.eval_ref(m)[1] > 0) | (tf.eval_ref(M)[1] > 0)
+        if knots.size:
+            reach |= np.searchsorted(knots, M, "right") > np.searchsorted(knots, m, "left")
+        hit, total = hit + int(np.count_nonzero(reach)), total + reach.size
+    return hit / total
+
+
+def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True) -> list[str]:
+    """Warnings (empty when the TF and the data fit) for a (Z, Y, X) grid and a 1D TF; ``interpolated``:
+    the TF classifies values interpolated between voxels (``order`` ``post`` or ``preintegrated``), not the
+    voxels themselves (``pre``)."""
     if tf is None or not isinstance(tf, (transfer.LinearTF, transfer.WindowTF)):
         return []  # physical mode, or a 2D TF (opacity depends on gradients too)
     data = np.asarray(data)
@@ -74,7 +106,15 @@ def tf_warnings(data: np.ndarray, tf) -> list[str]:
     if lo == hi and np.any(alpha > 0):
         out.append(f"every voxel holds the same value ({lo:g}): the image can show only the grid's box")
     if not np.any(alpha > 0):
-        out.append(f"no voxel falls where the transfer function has opacity: the image will be empty ({where})")
+        cells = _cells_reaching_opacity(data, tf) if interpolated else 0.0
+        if cells > 0:  # post: the samples between voxels can reach it (a thin window between two voxel values)
+            out.append(f"no voxel falls where the transfer function has opacity: only values interpolated between "
+                       f"voxels reach it (in {100 * cells:.2g}% of the cells), so at most thin layers show, and "
+                       f"nothing with order='pre' ({where})")
+        else:
+            between = ", nor any value between neighbouring voxels" if interpolated else ""
+            out.append(f"no voxel falls where the transfer function has opacity{between}: the image will be empty "
+                       f"({where})")
     else:
         _, a_faces = tf.eval_ref(_faces(data).astype(np.float64))
         if float(a_faces.min()) >= OPAQUE:
@@ -105,4 +145,6 @@ def scene_warnings(scene) -> list[str]:
     data = np.array(params["sigma_t.data"], dtype=np.float32)
     if data.ndim != 4 or data.shape[3] != 1:
         return []
-    return tf_warnings(data[..., 0], tf)  # a TF classifies the grid's values (the medium's scale is physical)
+    # a TF classifies the grid's values (the medium's scale is physical); post and preintegrated classify the
+    # values between them too
+    return tf_warnings(data[..., 0], tf, interpolated=options.order != "pre")
