@@ -112,7 +112,7 @@ def test_scan_errors_are_one_line(tmp_path, capsys):
     raw = tmp_path / "scan.raw"
     raw.write_bytes(bytes(100))
     assert cli.main(["render", str(raw), "-o", str(tmp_path / "r.png")]) == 2
-    assert "give its shape (X, Y, Z) and dtype" in capsys.readouterr().err
+    assert "give the shape (X, Y, Z) and the dtype" in capsys.readouterr().err
     assert cli.main(["render", ANATOMICAL, "-o", str(tmp_path / "r.png"), "--preset", "nope"]) == 2
     assert "'preset' must be one of" in capsys.readouterr().err
     assert cli.main(["render", ANATOMICAL, "-o", str(tmp_path / "r.png"), "--orbit", "3"]) == 2
