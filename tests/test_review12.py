@@ -262,3 +262,19 @@ def test_the_empty_image_warning_holds_for_the_order_rendered(tmp_path, capsys):
             "voxels: the image will be empty" in w]  # above every value
     ramp = transfer.LinearTF([[0, 1, 1, 1, 0], [6, 1, 1, 1, 0], [6.5, 1, 1, 1, 0.5], [7, 1, 1, 1, 0], [99, 1, 1, 1, 0]])
     assert not [w for w in tf_warnings(v, ramp) if empty in w]  # opacity only near 6.5, a control point in (5, 7)
+
+
+def test_composite_refuses_a_boolean_bit_count():
+    """``rcq.composite(colors, alphas, accumulation_bits=True)`` (meaning "fixed point on") composited in a
+    1-bit buffer without a word (True is 1 to Python): the colour of 5 white samples of opacity 0.3 came out
+    1.0, against 0.832 in float. The integrator's option refuses a boolean for the same reason; now
+    ``composite`` does too, naming the range; 1 itself is still taken."""
+    import rcq
+
+    alphas = np.full((1, 5), 0.3)
+    colors = np.ones((1, 5, 3))
+    for bad in (True, False, np.bool_(True)):
+        with pytest.raises(OptionError, match=r"'accumulation_bits' must be an integer from 0 to 32 \(got"):
+            rcq.composite(colors, alphas, accumulation_bits=bad)
+    C, _ = rcq.composite(colors, alphas, accumulation_bits=1)
+    assert set(np.unique(C)) <= {0.0, 0.5, 1.0}

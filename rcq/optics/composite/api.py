@@ -23,7 +23,8 @@ def check_inputs(colors, alphas, background, compositing, accumulation_bits, rou
         raise OptionError(f"composite: 'compositing' must be one of {COMPOSITINGS} (got {compositing!r})")
     if rounding not in ROUNDINGS:
         raise OptionError(f"composite: 'rounding' must be one of {ROUNDINGS} (got {rounding!r})")
-    if not (isinstance(accumulation_bits, (int, np.integer)) and 0 <= accumulation_bits <= 32):
+    if (isinstance(accumulation_bits, (bool, np.bool_))  # True is 1 to Python: a 1-bit buffer, not "fixed point on"
+            or not (isinstance(accumulation_bits, (int, np.integer)) and 0 <= accumulation_bits <= 32)):
         raise OptionError(f"composite: 'accumulation_bits' must be an integer from 0 to 32 (got {accumulation_bits!r})")
     a = np.asarray(alphas, dtype=np.float64)
     if a.ndim != 2:
