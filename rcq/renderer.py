@@ -427,8 +427,13 @@ class VolumeRenderer:
         ids = [s.id() for g in grids for s in g.shapes]
         unknown = sorted(set(overrides) - set(ids))
         if unknown:
+            named = [i for i in ids if i]
+            said = [f"the volumes' shapes are {', '.join(map(repr, named))}"] if named else []
+            if len(named) < len(ids):  # Mitsuba's id() of a shape given none in XML is '' (no name to use)
+                said.append(f"{len(ids) - len(named)} volume shape(s) without an id: give one in the scene "
+                            "(<shape type=\"...\" id=\"name\">) to name it in 'volume_tf'")
             raise OptionError(f"raycast: 'volume_tf' names {', '.join(map(repr, unknown))}, not a volume's "
-                              f"shape here; the volumes' shapes are {', '.join(map(repr, ids))}")
+                              f"shape here; {'; '.join(said)}")
         for g in grids:  # a medium in several shapes is one volume: one TF, under any one of its shapes' ids
             named = [s.id() for s in g.shapes if s.id() in overrides]
             if len(named) > 1:

@@ -278,3 +278,26 @@ def test_composite_refuses_a_boolean_bit_count():
             rcq.composite(colors, alphas, accumulation_bits=bad)
     C, _ = rcq.composite(colors, alphas, accumulation_bits=1)
     assert set(np.unique(C)) <= {0.0, 0.5, 1.0}
+
+
+def test_volume_tf_on_a_shape_without_an_id_says_to_give_it_one(tmp_path, capsys):
+    """The README: ``volume_tf`` keys a volume's TF by its shape's id. A user gave it to a scene whose volume's
+    shape has no id (``rcq render demo --raycast 'volume_tf={"vessels": ...}'``) and read "the volumes' shapes
+    are ''": an empty name, not what to do. Now the refusal says how many volume shapes have no id and to
+    give one in the scene; with ``id="vessels"`` on the demo's cube the same command renders."""
+    import rcq.scenes
+
+    tf = '{"vessels": {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.8}}'
+    capsys.readouterr()
+    assert cli.main(["render", "demo", "-D", "res=8", "--raycast", f"volume_tf={tf}", "-o",
+                     str(tmp_path / "x.exr")]) == 2
+    err = capsys.readouterr().err
+    assert "are ''" not in err and "1 volume shape(s) without an id: give one in the scene (<shape type=\"...\" " \
+        "id=\"name\">) to name it in 'volume_tf'" in err, err
+    text = open(rcq.scenes.path("demo.xml"), encoding="utf-8").read().replace('<shape type="cube">',
+                                                                              '<shape type="cube" id="vessels">')
+    folder = os.path.dirname(rcq.scenes.path("demo.xml"))
+    text = text.replace('value="data/demo.vol"', f'value="{folder}/data/demo.vol"')
+    (tmp_path / "demo_id.xml").write_text(text, encoding="utf-8")
+    assert cli.main(["render", str(tmp_path / "demo_id.xml"), "-D", "res=8", "--raycast", f"volume_tf={tf}", "-o",
+                     str(tmp_path / "x.exr")]) == 0
