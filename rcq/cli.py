@@ -522,7 +522,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
                    help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8 (see README)")
     r.add_argument("--alpha", action="store_true",
-                   help="PNG with an alpha channel from the volume's opacity (with an .exr -o: the PNG beside it)")
+                   help="PNG with an alpha channel from the volume's opacity (an XML scene's .exr -o: the PNG "
+                        "beside it)")
     _add_scan_flags(r)
     r.add_argument("--orbit", type=_positive, default=0, metavar="N",
                    help="scan only: render N views around the volume into the -o movie (.mp4 or .gif)")
