@@ -88,10 +88,22 @@ def _say_interrupted(exc: BaseException) -> int:
     return 130
 
 
+def _bundled_name(arg: str) -> bool:
+    """Whether ``arg`` is a bundled scene's bare name (``demo``, ``demo.xml``) that no file in the working folder
+    shadows: a folder of that name (a sweep's ``-o demo``, say) does not, so the name works from anywhere
+    (``./demo`` names the folder)."""
+    if os.sep in arg or "/" in arg or os.path.isfile(arg):
+        return False
+    import rcq.scenes
+
+    return arg in rcq.scenes.names() or f"{arg}.xml" in rcq.scenes.names()
+
+
 def _scene_file(arg: str) -> str:
     """A scene argument as a file: an existing path as given, else a bundled scene's name
-    (``demo`` or ``demo.xml``, see :mod:`rcq.scenes`), its data generated on first use."""
-    if os.path.exists(arg) or os.sep in arg or "/" in arg:
+    (``demo`` or ``demo.xml``, see :mod:`rcq.scenes`), its data generated on first use; a bundled scene's
+    bare name is that scene even where a folder of the name exists (:func:`_bundled_name`)."""
+    if not _bundled_name(arg) and (os.path.exists(arg) or os.sep in arg or "/" in arg):
         from rcq.io.readers import is_scan
 
         if is_scan(arg):  # render takes scans itself (before this); the others need the scene around it
@@ -233,7 +245,7 @@ def cmd_render(args) -> int:
         raise OptionError("--workers and --scheduler apply to a turntable (--orbit N): one image is one task")
     if os.path.isdir(out):
         raise OptionError(f"-o names a folder ({out!r}); give a file name (.exr, .png, .jpg)")
-    if is_scan(args.scene):
+    if is_scan(args.scene) and not _bundled_name(args.scene):
         return _render_scan(args)
     scan_only = [f for f, v in (("--orbit", args.orbit), ("--preset", args.preset != "auto"), ("--view", args.view),
                                 ("--azimuth", args.azimuth is not None), ("--elevation", args.elevation is not None),
@@ -510,7 +522,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")
-    r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes), or a "
+    r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes; a folder "
+                                 "of that name is ./NAME), or a "
                                  "scan: .nii, .nii.gz, .nrrd, .nhdr, .mha, .mhd, .npy, .vol, a DICOM folder, "
                                  "or raw voxels (with --shape and --dtype)")
     r.add_argument("-o", "--output", required=True,

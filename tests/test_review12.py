@@ -301,3 +301,24 @@ def test_volume_tf_on_a_shape_without_an_id_says_to_give_it_one(tmp_path, capsys
     (tmp_path / "demo_id.xml").write_text(text, encoding="utf-8")
     assert cli.main(["render", str(tmp_path / "demo_id.xml"), "-D", "res=8", "--raycast", f"volume_tf={tf}", "-o",
                      str(tmp_path / "x.exr")]) == 0
+
+
+def test_a_bundled_scenes_name_works_beside_a_folder_of_that_name(tmp_path, monkeypatch, capsys):
+    """The README: ``rcq render demo -o out/demo.exr``, "a bundled scene by name, from anywhere". In a folder
+    that holds a sub-folder ``demo`` (an earlier ``rcq sweep demo ... -o demo``) the same command said "-D
+    fills an XML scene's <default>s; for a scan use --res ..." (without -D: "folder 'demo' holds no DICOM
+    series"), and ``rcq sweep demo`` "'demo' is a scan, not an XML scene": the folder was taken for a DICOM
+    series. Now a bundled scene's bare name is that scene unless a file of the name is there (``./demo``
+    names the folder); a local ``demo.xml`` file still wins over the bundled one."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "demo").mkdir()
+    assert cli.main(["render", "demo", "-D", "res=8", "-o", "x.exr"]) == 0
+    assert cli.main(["sweep", "demo", "--param", "f=1,2", "-D", "res=8", "-o", "sw", "-q"]) == 0
+    capsys.readouterr()
+    assert cli.main(["render", "./demo", "-o", "y.png"]) == 2 and "holds no DICOM series" in capsys.readouterr().err
+    assert cli.main(["scenes", "-o", "mine"]) == 0
+    monkeypatch.chdir(tmp_path / "mine")
+    text = open("demo.xml", encoding="utf-8").read().replace('<default name="res" value="512"/>',
+                                                             '<default name="res" value="9"/>')
+    open("demo.xml", "w", encoding="utf-8").write(text)
+    assert cli.main(["render", "demo.xml", "-o", "z.exr"]) == 0 and "at 9x9" in capsys.readouterr().out
