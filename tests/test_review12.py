@@ -322,3 +322,18 @@ def test_a_bundled_scenes_name_works_beside_a_folder_of_that_name(tmp_path, monk
                                                              '<default name="res" value="9"/>')
     open("demo.xml", "w", encoding="utf-8").write(text)
     assert cli.main(["render", "demo.xml", "-o", "z.exr"]) == 0 and "at 9x9" in capsys.readouterr().out
+
+
+def test_a_folder_without_dicom_is_refused_in_one_line(tmp_path):
+    """The README: "Every error is one line on stderr". ``rcq render empty_folder -o x.png`` (a folder is read
+    as a DICOM series) printed ITK's own "WARNING: In .../itkGDCMSeriesFileNames.cxx, line 101" and
+    "GDCMSeriesFileNames (0x...): No Series were found" (3 lines) before rcq's "folder ... holds no DICOM
+    series". Now ITK's warnings are off while the series are listed: stderr is rcq's one line."""
+    import subprocess
+    import sys
+
+    (tmp_path / "scan").mkdir()
+    proc = subprocess.run([sys.executable, "-m", "rcq.cli", "render", str(tmp_path / "scan"), "-o", "x.png"],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
+        f"rcq: error: folder '{tmp_path / 'scan'}' holds no DICOM series"], proc.stderr

@@ -144,7 +144,12 @@ def _read_dicom_series(folder: str) -> Scan:
     import SimpleITK as sitk
 
     reader = sitk.ImageSeriesReader()
-    series = reader.GetGDCMSeriesIDs(folder)
+    shown = sitk.ProcessObject.GetGlobalWarningDisplay()
+    sitk.ProcessObject.SetGlobalWarningDisplay(False)  # ITK's multi-line "WARNING: In ...cxx, line 101" for none
+    try:
+        series = reader.GetGDCMSeriesIDs(folder)
+    finally:
+        sitk.ProcessObject.SetGlobalWarningDisplay(shown)
     if not series:
         raise SceneError(f"folder {folder!r} holds no DICOM series")
     if len(series) > 1:
