@@ -337,3 +337,30 @@ def test_a_folder_without_dicom_is_refused_in_one_line(tmp_path):
                           capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
         f"rcq: error: folder '{tmp_path / 'scan'}' holds no DICOM series"], proc.stderr
+
+
+def test_a_detached_header_without_its_data_file_names_it(tmp_path):
+    """``rcq render scan.mhd`` whose ``ElementDataFile`` (``scan.raw``) was not copied along printed MetaIO's
+    own "MetaImage: Read: Cannot open data file" and then "rcq: error: scan 'scan.mhd' could not be read:
+    Reason: No such file or directory": two lines, and the missing file unnamed (the header exists). Now a
+    ``.mhd`` or ``.nhdr`` whose data file is missing is refused before ITK reads it, in one line naming the
+    file and where it was looked for; with the file beside it the scan renders."""
+    import subprocess
+    import sys
+
+    import SimpleITK as sitk
+
+    img = sitk.GetImageFromArray(np.random.default_rng(0).random((6, 6, 6)).astype(np.float32))
+    for ext in (".mhd", ".nhdr"):
+        folder = tmp_path / ext[1:]
+        folder.mkdir()
+        sitk.WriteImage(img, str(folder / f"scan{ext}"))
+        data = folder / "scan.raw"
+        data.rename(folder / "kept.raw")
+        proc = subprocess.run([sys.executable, "-m", "rcq.cli", "render", str(folder / f"scan{ext}"), "-o", "x.png",
+                               "--res", "8"], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+        assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
+            f"rcq: error: scan '{folder / f'scan{ext}'}' names its data file 'scan.raw', which does not exist "
+            f"(looked for '{data}'): put it beside the header or correct the header's file name"], proc.stderr
+        (folder / "kept.raw").rename(data)
+        assert cli.main(["render", str(folder / f"scan{ext}"), "-o", str(folder / "x.png"), "--res", "8"]) == 0

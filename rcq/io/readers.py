@@ -36,6 +36,7 @@ the NIfTI affine). Mitsuba's ``gridvolume`` puts voxel centres at
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -200,6 +201,27 @@ def _read_raw(path: str, shape, dtype, byte_order: str, offset: int) -> np.ndarr
     return np.fromfile(path, dtype=dt, offset=offset).reshape(z, y, x).astype(dt.newbyteorder("="))
 
 
+def _check_data_file(path: str) -> None:
+    """A detached header (``.mhd``'s ``ElementDataFile``, ``.nhdr``'s ``data file``) whose data file is missing,
+    refused naming it: ITK says only "No such file or directory" (and MetaIO prints a line of its own)."""
+    low = path.lower()
+    if low.endswith(".mhd"):
+        key = re.compile(r"^\s*ElementDataFile\s*=\s*(.+?)\s*$", re.M)
+    elif low.endswith(".nhdr"):
+        key = re.compile(r"^\s*data ?file\s*:\s*(.+?)\s*$", re.M | re.I)
+    else:
+        return
+    with open(path, "rb") as fh:
+        m = key.search(fh.read(1 << 16).decode("latin-1"))
+    name = m.group(1) if m else ""
+    if not name or name.upper() == "LOCAL" or name.upper().startswith("LIST") or " " in name or "%" in name:
+        return  # inline data, or a list or pattern of files: ITK's to read
+    data = name if os.path.isabs(name) else os.path.join(os.path.dirname(os.path.abspath(path)), name)
+    if not os.path.isfile(data):
+        raise SceneError(f"scan {path!r} names its data file {name!r}, which does not exist (looked for "
+                         f"{data!r}): put it beside the header or correct the header's file name")
+
+
 def is_scan(path: str) -> bool:
     """Whether ``path`` looks like a scan rather than a Mitsuba scene (``.xml``)."""
     low = path.lower()
@@ -232,6 +254,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
     elif low.endswith(SITK_EXTENSIONS):
         import SimpleITK as sitk
 
+        _check_data_file(path)
         try:
             img = sitk.ReadImage(path)
         except RuntimeError as exc:
