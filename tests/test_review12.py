@@ -364,3 +364,20 @@ def test_a_detached_header_without_its_data_file_names_it(tmp_path):
             f"(looked for '{data}'): put it beside the header or correct the header's file name"], proc.stderr
         (folder / "kept.raw").rename(data)
         assert cli.main(["render", str(folder / f"scan{ext}"), "-o", str(folder / "x.png"), "--res", "8"]) == 0
+
+
+def test_a_file_that_is_not_npy_is_not_called_a_pickle(tmp_path, capsys):
+    """``rcq render scan.npy`` where scan.npy is not a .npy file at all (another format renamed, a truncated
+    download) said "could not be read as a NumPy array: This file contains pickled (object) data. If you
+    trust the file you can load it unsafely using the `allow_pickle=` keyword argument": NumPy's guess, and
+    advice rcq offers no way to follow. Now a file without the .npy magic string is refused as not a .npy
+    file, saying how to write one; an object array still gets NumPy's own reason."""
+    bad = tmp_path / "scan.npy"
+    bad.write_bytes(bytes(range(200)))
+    assert cli.main(["render", str(bad), "-o", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert "pickle" not in err and "is not a NumPy .npy file (it does not begin with the .npy magic string); " \
+        "write the volume with numpy.save, indexed [x, y, z]" in err, err
+    np.save(tmp_path / "obj.npy", np.array([{}], dtype=object), allow_pickle=True)
+    assert cli.main(["render", str(tmp_path / "obj.npy"), "-o", str(tmp_path / "x.png")]) == 2
+    assert "Object arrays cannot be loaded" in capsys.readouterr().err

@@ -261,6 +261,10 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             raise SceneError(f"scan {path!r} could not be read: {str(exc).strip().splitlines()[-1]}") from None
         scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS if low.endswith(e)).lstrip("."))
     elif low.endswith(".npy"):
+        with open(path, "rb") as fh:
+            if fh.read(6) != b"\x93NUMPY":  # else NumPy reads any other bytes as a pickle and says to allow it
+                raise SceneError(f"scan {path!r} is not a NumPy .npy file (it does not begin with the .npy magic "
+                                 "string); write the volume with numpy.save, indexed [x, y, z]")
         try:
             arr = np.load(path, allow_pickle=False)
         except ValueError as exc:  # object arrays (pickles), a file that is not .npy
