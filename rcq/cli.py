@@ -88,10 +88,22 @@ def _say_interrupted(exc: BaseException) -> int:
     return 130
 
 
+def _bundled_name(arg: str) -> bool:
+    """Whether ``arg`` is a bundled scene's bare name (``demo``, ``demo.xml``) that no file in the working folder
+    shadows: a folder of that name (a sweep's ``-o demo``, say) does not, so the name works from anywhere
+    (``./demo`` names the folder)."""
+    if os.sep in arg or "/" in arg or os.path.isfile(arg):
+        return False
+    import rcq.scenes
+
+    return arg in rcq.scenes.names() or f"{arg}.xml" in rcq.scenes.names()
+
+
 def _scene_file(arg: str) -> str:
     """A scene argument as a file: an existing path as given, else a bundled scene's name
-    (``demo`` or ``demo.xml``, see :mod:`rcq.scenes`), its data generated on first use."""
-    if os.path.exists(arg) or os.sep in arg or "/" in arg:
+    (``demo`` or ``demo.xml``, see :mod:`rcq.scenes`), its data generated on first use; a bundled scene's
+    bare name is that scene even where a folder of the name exists (:func:`_bundled_name`)."""
+    if not _bundled_name(arg) and (os.path.exists(arg) or os.sep in arg or "/" in arg):
         from rcq.io.readers import is_scan
 
         if is_scan(arg):  # render takes scans itself (before this); the others need the scene around it
@@ -157,6 +169,24 @@ def _scan_options(args) -> dict:
     return kw
 
 
+def _raycast(args, scene_file: str | None = None) -> dict:
+    """``--raycast`` as typed values; a name that is no raycast option but a ``<default>`` of the scene is
+    refused with the ``-D`` that fills it."""
+    given = _defines(args.raycast, "--raycast")
+    opts = {k: _typed(v) for k, v in given.items()}
+    if scene_file is not None:
+        from rcq.errors import OptionError
+        from rcq.io.scene import scene_defaults
+        from rcq.options import BY_NAME
+
+        defaults = [k for k in opts if k not in BY_NAME and k in scene_defaults(scene_file)]
+        if defaults:
+            raise OptionError(f"--raycast {', '.join(map(repr, defaults))}: not a raycast option but a <default> "
+                              f"of {os.path.basename(scene_file)!r}: fill it with "
+                              + " ".join(f"-D {k}={given[k]}" for k in defaults))
+    return opts
+
+
 def _numbers(flag: str, text: str, counts) -> list[float]:
     from rcq.errors import OptionError
 
@@ -182,7 +212,7 @@ def _render_scan(args) -> int:
                           "(.mp4, .gif) have no alpha channel: leave --alpha out")
     if args.fps is not None and not args.orbit:
         raise OptionError("--fps is the frame rate of an --orbit movie; give --orbit N (or leave --fps out)")
-    raycast = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
+    raycast = _raycast(args)
     opts = _scan_options(args)
     if args.alpha and any(opts["background"]):
         raise OptionError("--alpha needs a black --background (the colour is un-premultiplied by the "
@@ -216,7 +246,7 @@ def cmd_render(args) -> int:
     if os.path.isdir(out):
         raise OptionError(f"-o names a folder ({out!r}); give a file name (.exr, .png, .jpg)")
     io.refuse_file_above(out)  # before rendering, not after it
-    if is_scan(args.scene):
+    if is_scan(args.scene) and not _bundled_name(args.scene):
         return _render_scan(args)
     scan_only = [f for f, v in (("--orbit", args.orbit), ("--preset", args.preset != "auto"), ("--view", args.view),
                                 ("--azimuth", args.azimuth is not None), ("--elevation", args.elevation is not None),
@@ -236,8 +266,9 @@ def cmd_render(args) -> int:
     if ext == ".exr":  # the PNG beside it too, before rendering: not an EXR written and its PNG refused
         io.refuse_folder(os.path.splitext(out)[0] + ".png")
     _start(args)
-    opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
-    scene = load_scene_with(_scene_file(args.scene), _defines(args.define))
+    path = _scene_file(args.scene)
+    opts = _raycast(args, path)
+    scene = load_scene_with(path, _defines(args.define))
     if opts:
         renderer = getattr(scene.integrator(), "renderer", None)
         if renderer is None:
@@ -261,14 +292,17 @@ def cmd_render(args) -> int:
     bitmap = scene.sensors()[0].film().bitmap()
     names = [bitmap.struct_()[i].name for i in range(bitmap.channel_count())]
     xyz = names[:3] == ["X", "Y", "Z"]  # pixel_format="xyz": CIE XYZ, not R, G, B
+    png = os.path.splitext(out)[0] + ".png"
+    if args.alpha:  # the PNG beside the EXR carries the opacity (refused, before the EXR is written, without it)
+        io.write_image(png, _colour_and_opacity(scene, io.xyz_to_rgb(img) if xyz else img), alpha=True)
     if img.shape[2] in (1, 3, 4) and not xyz:
         io.write_exr(out, img)
     else:  # an aov integrator's image, or XYZ: the EXR Mitsuba writes, the film's channels by their names
         import numpy
 
         io.write_exr(out, numpy.array(bitmap), names)
-    png = os.path.splitext(out)[0] + ".png"
-    io.write_png(png, io.xyz_to_rgb(img) if xyz else img)
+    if not args.alpha:
+        io.write_png(png, io.xyz_to_rgb(img) if xyz else img)
     print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")
     return 0
 
@@ -333,8 +367,9 @@ def cmd_compare(args) -> int:
     from rcq.analysis.compare import format_table, run_compare
 
     _start(args)
-    opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
-    res = run_compare(_scene_file(args.scene), args.output, res=args.res, quick=args.quick,
+    path = _scene_file(args.scene)
+    opts = _raycast(args, path)
+    res = run_compare(path, args.output, res=args.res, quick=args.quick,
                       defines=_defines(args.define), raycast_options=opts, progress=_say(args))
     print(format_table(res))
     verdict = res["agreement"]
@@ -387,19 +422,34 @@ def cmd_bits(args) -> int:
     return 0
 
 
+def _fit_start(text: str) -> list[float]:
+    """``fit --start COLOR,OPACITY``: two numbers in [0, 1], else the three forms ``--start`` takes."""
+    from rcq.errors import OptionError
+
+    try:
+        vals = [float(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        vals = []
+    if len(vals) != 2 or not all(0.0 <= v <= 1.0 for v in vals):
+        raise OptionError(f"--start must be 'flat', 'scene' or COLOR,OPACITY (two numbers in [0, 1], e.g. 0.5,0.05; "
+                          f"got {text!r})")
+    return vals
+
+
 def cmd_fit(args) -> int:
     from rcq.analysis import progress
     from rcq.analysis.fit import run_fit
 
     _start(args)
-    opts = {k: _typed(v) for k, v in _defines(args.raycast, "--raycast").items()}
-    start = args.start if args.start in ("flat", "scene") else _numbers("--start", args.start, (2,))
+    path = _scene_file(args.scene)
+    opts = _raycast(args, path)
+    start = args.start if args.start in ("flat", "scene") else _fit_start(args.start)
     with progress.bar(args.iterations, "fit", unit="iteration") as bar:
         def step(loss):
             bar.set_postfix_str(f"loss {loss:.3g}")
             bar.update()
 
-        out = run_fit(_scene_file(args.scene), args.targets, args.output, poses=args.poses,
+        out = run_fit(path, args.targets, args.output, poses=args.poses,
                       defines=_defines(args.define), raycast_options=opts,
                       parts=[p.strip() for p in args.fit.split(",")], iterations=args.iterations, lr=args.lr,
                       spp=args.spp, entries=args.entries, start=start, progress=step)
@@ -477,7 +527,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")
-    r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes), or a "
+    r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes; a folder "
+                                 "of that name is ./NAME), or a "
                                  "scan: .nii, .nii.gz, .hdr/.img, .nrrd, .nhdr, .mha, .mhd, .npy, .vol, a DICOM "
                                  ".dcm or folder, or raw voxels (with --shape and --dtype)")
     r.add_argument("-o", "--output", required=True,
@@ -488,7 +539,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spp", type=_positive, default=None, help="samples per pixel (default: the scene's)")
     r.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
                    help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8 (see README)")
-    r.add_argument("--alpha", action="store_true", help="PNG with an alpha channel from the volume's opacity")
+    r.add_argument("--alpha", action="store_true",
+                   help="PNG with an alpha channel from the volume's opacity (an XML scene's .exr -o: the PNG "
+                        "beside it)")
     _add_scan_flags(r)
     r.add_argument("--orbit", type=_positive, default=0, metavar="N",
                    help="scan only: render N views around the volume into the -o movie (.mp4 or .gif)")
@@ -565,7 +618,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "fit.json")
     f.add_argument("--poses", default=None, metavar="JSON",
                    help='camera poses instead of the scene\'s sensors: [{"origin": [x,y,z], "target": [x,y,z], '
-                        '"up": [x,y,z], "fov": 30}, ...], one per target')
+                        '"up": [x,y,z], "fov": 30}, ...], one per target (up default [0,0,1], fov 30)')
     f.add_argument("--fit", default="color,alpha", help="what to fit: color, alpha or color,alpha (default both)")
     f.add_argument("--iterations", type=_positive, default=100, help="Adam steps (default 100)")
     f.add_argument("--lr", type=float, default=0.02, help="Adam's learning rate (default 0.02)")

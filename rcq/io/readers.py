@@ -39,6 +39,7 @@ the NIfTI affine). Mitsuba's ``gridvolume`` puts voxel centres at
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,7 +53,8 @@ NIFTI_EXTENSIONS = (".nii", ".nii.gz", ".hdr")
 SITK_EXTENSIONS = NIFTI_EXTENSIONS + (".nrrd", ".nhdr", ".mha", ".mhd")
 #: one slice of a DICOM series: its whole series is read (the folder's series that holds it)
 DICOM_EXTENSIONS = (".dcm", ".ima")
-SCAN_EXTENSIONS = SITK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol", ".raw", ".img", ".bin", ".dat")
+RAW_EXTENSIONS = (".raw", ".img", ".bin", ".dat")
+SCAN_EXTENSIONS = SITK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol") + RAW_EXTENSIONS
 
 
 @dataclass
@@ -320,7 +322,12 @@ def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
     import SimpleITK as sitk
 
     reader = sitk.ImageSeriesReader()
-    series = reader.GetGDCMSeriesIDs(folder)
+    shown = sitk.ProcessObject.GetGlobalWarningDisplay()
+    sitk.ProcessObject.SetGlobalWarningDisplay(False)  # ITK's multi-line "WARNING: In ...cxx, line 101" for none
+    try:
+        series = reader.GetGDCMSeriesIDs(folder)
+    finally:
+        sitk.ProcessObject.SetGlobalWarningDisplay(shown)
     if not series:
         if member is not None:
             raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)")
@@ -438,15 +445,16 @@ def _read_vol(path: str) -> np.ndarray:
 
 
 def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> np.ndarray:
-    if shape is None or dtype is None:
+    if shape is None or dtype is None:  # (only raw's extensions come here: the others have readers of their own)
         from rcq.io.scene import not_xml_hint
 
-        hint = not_xml_hint(path)
+        hint = not_xml_hint(path)  # a file of another format under a raw name: what it is, what to do
         if hint:
             raise SceneError(f"scan {path!r}: not a known format{hint}")
-        raise SceneError(f"scan {path!r}: not a known format ({', '.join(SCAN_EXTENSIONS)} or a DICOM folder); "
-                         "to read it as raw voxels give its shape (X, Y, Z) and dtype (e.g. --shape 256,256,128 "
-                         "--dtype int16)")
+        missing = " and ".join(n for n, v in (("shape", shape), ("dtype", dtype)) if v is None)
+        raise SceneError(f"scan {path!r}: raw voxels ({', '.join(RAW_EXTENSIONS)}) need their layout, and its "
+                         f"{missing} {'are' if ' and ' in missing else 'is'} missing: give the shape (X, Y, Z) and "
+                         "the dtype (e.g. --shape 256,256,128 --dtype int16)")
     if byte_order not in (None, "little", "big"):
         raise SceneError(f"raw: 'byte_order' must be 'little' or 'big' (got {byte_order!r})")
     try:
@@ -476,6 +484,27 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
         raise SceneError(f"raw {path!r}: shape {x}x{y}x{z} of {dt.name} needs {need} bytes after an offset of "
                          f"{offset}, but the file has {have}")
     return np.fromfile(path, dtype=dt, offset=offset).reshape(z, y, x).astype(dt.newbyteorder("="))
+
+
+def _check_data_file(path: str) -> None:
+    """A detached header (``.mhd``'s ``ElementDataFile``, ``.nhdr``'s ``data file``) whose data file is missing,
+    refused naming it: ITK says only "No such file or directory" (and MetaIO prints a line of its own)."""
+    low = path.lower()
+    if low.endswith(".mhd"):
+        key = re.compile(r"^\s*ElementDataFile\s*=\s*(.+?)\s*$", re.M)
+    elif low.endswith(".nhdr"):
+        key = re.compile(r"^\s*data ?file\s*:\s*(.+?)\s*$", re.M | re.I)
+    else:
+        return
+    with open(path, "rb") as fh:
+        m = key.search(fh.read(1 << 16).decode("latin-1"))
+    name = m.group(1) if m else ""
+    if not name or name.upper() == "LOCAL" or name.upper().startswith("LIST") or " " in name or "%" in name:
+        return  # inline data, or a list or pattern of files: ITK's to read
+    data = name if os.path.isabs(name) else os.path.join(os.path.dirname(os.path.abspath(path)), name)
+    if not os.path.isfile(data):
+        raise SceneError(f"scan {path!r} names its data file {name!r}, which does not exist (looked for "
+                         f"{data!r}): put it beside the header or correct the header's file name")
 
 
 def is_scan(path: str) -> bool:
@@ -517,6 +546,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
     elif low.endswith(SITK_EXTENSIONS):
         import SimpleITK as sitk
 
+        _check_data_file(path)
         try:
             img = sitk.ReadImage(path)
         except RuntimeError as exc:
@@ -538,6 +568,10 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             if affine is not None:
                 scan = _with_affine(scan, affine)
     elif low.endswith(".npy"):
+        with open(path, "rb") as fh:
+            if fh.read(6) != b"\x93NUMPY":  # else NumPy reads any other bytes as a pickle and says to allow it
+                raise SceneError(f"scan {path!r} is not a NumPy .npy file (it does not begin with the .npy magic "
+                                 "string); write the volume with numpy.save, indexed [x, y, z]")
         try:
             arr = np.load(path, allow_pickle=False)
         except ValueError as exc:  # object arrays (pickles), a file that is not .npy
