@@ -407,6 +407,11 @@ def cmd_bits(args) -> int:
     from rcq.optics import precision as pr
 
     eps, f = args.epsilon, args.samples_per_voxel
+    if not 0 < eps <= 0.5:  # above 1/2 the range [epsilon, 1 - epsilon] it reports on is empty
+        from rcq.errors import OptionError
+
+        raise OptionError(f"bits: 'epsilon' must lie in (0, 0.5] (got {eps!r}): the opacities kept are epsilon "
+                          "to 1 - epsilon")
     pr.check(eps, f)
     print(f"epsilon = {eps:g}, f = {f:g} samples per voxel")
     a_small = pr.corrected_opacity(eps, f)
@@ -457,7 +462,7 @@ def cmd_fit(args) -> int:
     names = ", ".join(k.rsplit(".", 1)[-1] for k in res.keys)
     print(f"fitted {names} in {args.iterations} iterations ({res.seconds_per_iteration():.3f} s each): "
           f"loss {res.loss[0]:.3g} -> {res.loss[-1]:.3g}, PSNR {res.psnr_db[0]:.1f} -> {res.psnr_db[-1]:.1f} dB "
-          f"-> {out['tf']}, {out['loss']}, {args.output}/after_*.png")
+          f"-> {out['tf']}, {out['loss']}, {os.path.join(args.output, 'after_*.png')}")
     return 0
 
 
@@ -561,7 +566,7 @@ def build_parser() -> argparse.ArgumentParser:
     w = sub.add_parser("sweep", help="render a grid of settings: images, differences, times, contact sheet")
     w.add_argument("scene", help="Mitsuba XML scene, or a bundled scene's name")
     w.add_argument("--param", action="append", metavar="NAME=V1,V2,...",
-                   help="a raycast option or a scene <default> and its values; the first --param "
+                   help="(at least one) a raycast option or a scene <default> and its values; the first --param "
                         "is the one whose consecutive values are differenced")
     w.add_argument("-o", "--output", required=True, help="output folder")
     w.add_argument("--reference", action="append", metavar="NAME=VALUE",
@@ -605,7 +610,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_precision)
 
     b = sub.add_parser("bits", help="bits that keep corrected opacities representable (report, section 3.3)")
-    b.add_argument("--epsilon", type=float, required=True, help="smallest opacity (or 1 - largest), in (0, 1)")
+    b.add_argument("--epsilon", type=float, required=True, help="smallest opacity (and 1 - largest), in (0, 0.5]")
     b.add_argument("--samples-per-voxel", type=float, required=True, help="f, samples per voxel (> 0)")
     b.set_defaults(func=cmd_bits)
 

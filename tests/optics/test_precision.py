@@ -35,6 +35,12 @@ def test_bits_cli(capsys):
     out = capsys.readouterr().out
     assert "supersampling: the report's rule (truncation) needs 10 bits" in out
     assert cli.main(["bits", "--epsilon", "1.5", "--samples-per-voxel", "4"]) == 2
-    assert "'epsilon' must lie in (0, 1)" in capsys.readouterr().err
+    assert "'epsilon' must lie in (0, 0.5]" in capsys.readouterr().err
+    # Above 1/2 the range [epsilon, 1 - epsilon] is empty: 0.7 printed a smallest opacity (0.7) above the
+    # largest (0.3) and bit counts for both; refused now. 1/2 itself is the one opacity 0.5, still a range.
+    assert cli.main(["bits", "--epsilon", "0.7", "--samples-per-voxel", "2"]) == 2
+    assert "'epsilon' must lie in (0, 0.5]" in capsys.readouterr().err
+    assert cli.main(["bits", "--epsilon", "0.5", "--samples-per-voxel", "2"]) == 0
+    capsys.readouterr()
     with pytest.raises(OptionError, match="samples_per_voxel"):
         pr.bits_subsampling(0.1, 0.0)
