@@ -45,9 +45,11 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=48)
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--seeds", type=int, default=6, help="renders per K for the pixel variance (at least 2)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+    if args.seeds < 2:
+        ap.error("--seeds: a variance needs at least 2 renders per K")
 
     import mitsuba as mi
 
