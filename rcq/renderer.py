@@ -485,7 +485,7 @@ class VolumeRenderer:
         if not self.options.physical or not g.albedo or g.albedo is None:
             return None
         environment = scene.environment() is not None and self.options.env_samples > 0
-        if not scene_lights(scene, "scattering") and not environment:
+        if not self._volume_lights(g, scene_lights(scene, "scattering")) and not environment:
             return None
         if g.albedo_rgb is not None:  # else the first channel would scatter as a grey albedo, silently
             rgb = ", ".join(f"{v:.6g}" for v in g.albedo_rgb)
@@ -510,6 +510,15 @@ class VolumeRenderer:
             steps.append(h.voxel_length / min(o.shadow_samples_per_voxel, o.samples_per_voxel))
         return MediaExit(scene, tuple(transition_table(scene, [h.medium for h in grids])), tuple(grids),
                          tuple(steps), index)
+
+    def _volume_lights(self, g: Grid, lights):
+        """The delta lights ``g``'s single scattering takes: none where its medium has ``sample_emitters``
+        false. volpath then samples only the phase function at a scattering event (``use_emitter_sampling``,
+        ``src/integrators/volpath.cpp``), which never finds a delta light: the medium scatters the
+        environment's light alone (whose phase-sampled estimate has the expectation of rcq's)."""
+        if self.options.physical and g.medium is not None and not g.medium.use_emitter_sampling():
+            return ()
+        return lights
 
     def _lights_and_view(self, scene):
         """The lights and the camera direction the options use (shading, scattering)."""
@@ -554,15 +563,16 @@ class VolumeRenderer:
         lights, view = self._lights_and_view(scene)
         behind = self.behind(scene, grids)
         if len(grids) == 1:
-            return [make_plan(grids[0], self.options.for_volume(self._tf_key(grids[0])), lights, view,
+            return [make_plan(grids[0], self.options.for_volume(self._tf_key(grids[0])),
+                              self._volume_lights(grids[0], lights), view,
                               scatter=self.scattering(scene), caches=self.caches, behind=behind)]
         # single scattering: each volume's samples with its own albedo and phase; shadow rays through
         # every volume (rcq.march.scatter.media_shadow_transmittance)
-        plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), lights, view,
+        plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), self._volume_lights(g, lights), view,
                            scatter=self.scattering(scene, g), caches=c, behind=behind)
                  for g, c in zip(grids, self._volume_caches, strict=True)]
         if len({p.compositor.with_color for p in plans}) > 1:  # one makes colour, another none
-            plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), lights, view,
+            plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), self._volume_lights(g, lights), view,
                                scatter=self.scattering(scene, g), caches=c, with_color=True, behind=behind)
                      for g, c in zip(grids, self._volume_caches, strict=True)]
         return plans
@@ -695,8 +705,8 @@ class VolumeRenderer:
                 # rcq.march.skip "Gradients", on the same classified values), the classified grid given
                 caches = dict(self.caches)
                 caches["classified"] = _Given(classified)
-            plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=caches,
-                             behind=self.behind(scene, grids))
+            plan = make_plan(agrid, aopts, self._volume_lights(grid, lights), view, scatter=self.scattering(scene),
+                             caches=caches, behind=self.behind(scene, grids))
         return plan
 
     def _classified_for_gradient(self, scene, inputs):

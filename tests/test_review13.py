@@ -1,0 +1,74 @@
+r"""A user's review with Mitsuba scenes written the way other people write them (a medium's shape mirrored,
+media and emitters with the properties Mitsuba's own plugins take, shapes in instances), switched to
+``raycast`` and checked against ``volpath``. Each test's docstring says what the user did, what happened
+before and what happens now."""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+T = mi.ScalarTransform4f
+UNIT_BOX = T().translate([-1, -1, -1]).scale(2)  # the gridvolume's unit cube onto [-1, 1]^3
+
+
+def _blob(n=12):
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1)
+    return np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.08).astype(np.float32)
+
+
+def _medium(data, scale=2.0, albedo=0.0, vol_to_world=UNIT_BOX, **kw):
+    return {"type": "heterogeneous", "albedo": albedo, "scale": scale, **kw,
+            "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(np.asarray(data, np.float32)[..., None]),
+                        "to_world": vol_to_world}}
+
+
+def _scene(shapes, res=16, sky=1.0, **extra):
+    """A perspective camera on +z looking at the origin, a constant sky, ``shapes`` and ``extra``."""
+    d = {"type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 4},
+         "sensor": {"type": "perspective", "fov": 40,
+                    "to_world": T().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}},
+         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": sky}}}
+    d.update(shapes)
+    d.update(extra)
+    return d
+
+
+def _render(d, integrator, spp, seed=1):
+    d = dict(d, integrator=integrator)
+    return np.array(mi.render(mi.load_dict(d), spp=spp, seed=seed))
+
+
+def _refusal(fn) -> str:
+    """``"ErrorClass: message"`` of the innermost error ``fn`` raises (mi.render wraps an integrator's)."""
+    with pytest.raises(Exception) as info:
+        fn()
+    e = info.value
+    while e.__cause__ is not None:
+        e = e.__cause__
+    return f"{type(e).__name__}: {e}"
+
+
+def test_a_medium_without_emitter_sampling_scatters_no_delta_light():
+    """A user copies a volpath scene whose medium has ``sample_emitters=false`` (Mitsuba's medium property:
+    no next-event estimation at a scattering event, the phase function alone picks the next direction) lit
+    by a sun (``directional``, irradiance 3) and a sky of 0.2; albedo 0.6. volpath then never finds the sun
+    from inside the medium (a delta light is hit with probability 0), so the medium scatters the sky's light
+    only: image mean 0.1907 (single scattering, ``max_depth=2``, 1024 spp, 16x16). raycast ignored the
+    property and scattered the sun as with ``sample_emitters=true``: 0.1996 (the sun's share, 0.0089, added).
+    Now a medium without emitter sampling scatters the environment alone: 0.1908; with ``true`` both still
+    agree with the sun in (0.1996 and 0.1995)."""
+    means = {}
+    for sample_emitters in (True, False):
+        d = _scene({"cube": {"type": "cube", "bsdf": {"type": "null"},
+                             "interior": _medium(_blob(), albedo=0.6, sample_emitters=sample_emitters)}},
+                   sky=0.2, sun={"type": "directional", "direction": [0.3, -0.5, -1], "irradiance": 3.0})
+        rc = _render(d, {"type": "raycast", "samples_per_voxel": 4}, spp=16)
+        vp = _render(d, {"type": "volpath", "max_depth": 2}, spp=1024)
+        means[sample_emitters] = rc.mean(), vp.mean()
+    sun = means[True][1] - means[False][1]
+    assert sun > 0.005, means  # the sun's share is what the property takes away
+    for rc, vp in means.values():
+        assert abs(rc - vp) < 0.1 * sun, means
