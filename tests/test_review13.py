@@ -72,3 +72,48 @@ def test_a_medium_without_emitter_sampling_scatters_no_delta_light():
     assert sun > 0.005, means  # the sun's share is what the property takes away
     for rc, vp in means.values():
         assert abs(rc - vp) < 0.1 * sun, means
+
+
+def _box_obj(path, half, clockwise):
+    """A closed box mesh [-half, half]^3 as an OBJ, its faces wound counter-clockwise seen from outside
+    (normals outwards, as Mitsuba expects) or, ``clockwise``, the other way round."""
+    lo, hi = -half, half
+    v = [(x, y, z) for z in (lo, hi) for y in (lo, hi) for x in (lo, hi)]
+    v = [v[0], v[1], v[3], v[2], v[4], v[5], v[7], v[6]]
+    faces = [(1, 3, 2), (1, 4, 3), (5, 6, 7), (5, 7, 8), (1, 2, 6), (1, 6, 5), (2, 3, 7), (2, 7, 6),
+             (3, 4, 8), (3, 8, 7), (4, 1, 5), (4, 5, 8)]
+    with open(path, "w") as f:
+        f.writelines("v %g %g %g\n" % p for p in v)
+        f.writelines("f %d %d %d\n" % (t[::-1] if clockwise else t) for t in faces)
+    return str(path)
+
+
+@pytest.mark.parametrize("how", ["cube mirrored", "sphere mirrored", "cube flip_normals", "obj wound clockwise"])
+def test_a_medium_shape_turned_inside_out_is_refused_by_name(how, tmp_path):
+    """A user mirrors the medium's shape (``to_world`` with ``scale(-1, 1, 1)``, to flip a scan left to right),
+    sets ``flip_normals=true`` on it, or loads an OBJ exported with clockwise faces. Mitsuba 3.9.1 then has the
+    shape's normals pointing inwards (a mirror turns a mesh's winding and the sphere's normals), and volpath,
+    taking the interior on the side the normals point away from, puts the medium *outside* the shape: rays
+    leaving it carry the medium to infinity and come back black. Measured (16x16, volpath 256 spp): the
+    mirrored cube on a 12^3 blob, raycast 0.920 (the medium drawn inside, by the box test) against volpath
+    0.528; the mirrored sphere and the flipped cube on a constant grid, 0.960 against 0.752 and 0.787 against
+    0.528; the clockwise OBJ box, 0.995 against 0.726 (the walk saw slivers). Now each is refused, a SceneError
+    naming the shape and the remedies; the mirror with ``flip_normals=true`` (normals out again) renders
+    as volpath does, and so does the counter-clockwise OBJ."""
+    shape = {"cube mirrored": {"type": "cube", "to_world": T().scale([-1, 1, 1])},
+             "sphere mirrored": {"type": "sphere", "to_world": T().scale([-1, 1, 1])},
+             "cube flip_normals": {"type": "cube", "flip_normals": True},
+             "obj wound clockwise": {"type": "obj", "filename": _box_obj(tmp_path / "cw.obj", 0.8, True)}}[how]
+
+    def scene_of(shape):
+        return _scene({"vol": dict(shape, bsdf={"type": "null"}, interior=_medium(_blob()))})
+
+    said = _refusal(lambda: mi.render(mi.load_dict(scene_of(shape))))
+    assert said.startswith("SceneError: ") and "'vol' is inside out" in said and "flip_normals" in said, said
+    if how == "obj wound clockwise":
+        fixed = {"type": "obj", "filename": _box_obj(tmp_path / "ccw.obj", 0.8, False)}
+    else:
+        fixed = dict(shape, flip_normals=not shape.get("flip_normals", False))
+    rc = _render(scene_of(fixed), {"type": "raycast", "samples_per_voxel": 4}, spp=4)
+    vp = _render(scene_of(fixed), {"type": "volpath"}, spp=256)
+    assert rc.mean() < 0.95 and abs(rc.mean() - vp.mean()) < 0.01, (rc.mean(), vp.mean())

@@ -222,6 +222,47 @@ def _check_null_bsdfs(shapes) -> None:
             "does not model; give the shape <bsdf type=\"null\"/> (a medium's boundary with no surface)")
 
 
+#: directions the orientation probe of :func:`_check_outward` comes from: the 6 axes and the 8 diagonals
+_PROBES = np.array([v for v in np.ndindex(3, 3, 3) if sum(c == 1 for c in v) in (2, 0)], np.float64) - 1.0
+
+
+def _check_outward(scene, shapes) -> None:
+    """Every medium's shape faces outwards. volpath takes a shape's ``interior`` on the side its normals
+    point away from (entering: d . n < 0, ``SurfaceInteraction::target_medium``); a shape whose normals point
+    inwards (a ``to_world`` that mirrors, whose negative determinant turns a mesh's winding and a sphere's
+    normals inside out in Mitsuba 3.9.1; ``flip_normals``; a mesh wound clockwise) has its interior medium
+    *outside* it: volpath's rays that leave it carry the medium away and come back black, and rcq's box test
+    drew the medium inside. Rays from outside the shape's bounding box towards its centre must enter it at
+    their first hit of the shape (an open surface is hit from both sides alike and passes)."""
+    dirs = _PROBES / np.linalg.norm(_PROBES, axis=1, keepdims=True)
+    for shape in shapes:
+        box = shape.bbox()
+        lo, hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
+        radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
+        origin = 0.5 * (lo + hi) - 2.0 * radius * dirs
+        ray = mi.Ray3f(mi.Point3f(*origin.T.astype(np.float32)), mi.Vector3f(*dirs.T.astype(np.float32)))
+        ptr = mi.ShapePtr(shape)
+        sign = mi.Float(0.0)  # d . n at the first hit of this shape (0: not hit)
+        live = mi.Bool(True)
+        for _ in range(8):  # other shapes in front of it (a medium nested in another) are crossed
+            si = scene.ray_intersect(ray, live)
+            ours = live & si.is_valid() & (si.shape == ptr)
+            sign = dr.select(ours, dr.sign(dr.dot(si.n, ray.d)), sign)
+            live &= si.is_valid() & ~ours
+            if not dr.any(live):
+                break
+            ray = dr.select(live, si.spawn_ray(ray.d), ray)
+        signs = np.array(sign)
+        if (signs > 0).sum() > (signs < 0).sum():
+            raise SceneError(
+                f"the medium's shape {shape.id() or shape.class_name()!r} is inside out: its normals point "
+                "inwards (a to_world that mirrors, i.e. a negative scale or determinant, turns them in in "
+                "Mitsuba; or flip_normals=true; or a mesh wound clockwise), so volpath takes its interior "
+                "medium to lie outside it (rays leaving it carry the medium away and render black); mirror the "
+                "gridvolume's to_world instead of the shape's, or give the shape flip_normals=true to turn "
+                "them out again (a mesh: reverse its faces' winding)")
+
+
 def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
     give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`)."""
@@ -256,6 +297,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
     if not shapes:
         raise _no_volume()
     _check_null_bsdfs(shapes)
+    _check_outward(scene, shapes)
     if len(shapes) > 1:
         raise SceneError(
             f"the scene has {len(shapes)} media ({', '.join(repr(s.id()) for s in shapes)}); this reader "
@@ -275,6 +317,7 @@ def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None 
     if not shapes:
         raise _no_volume()
     _check_null_bsdfs(shapes)
+    _check_outward(scene, shapes)
     grids: list[Grid] = []
     for shape in shapes:
         ptr = shape.interior_medium().ptr
