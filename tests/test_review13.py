@@ -117,3 +117,26 @@ def test_a_medium_shape_turned_inside_out_is_refused_by_name(how, tmp_path):
     rc = _render(scene_of(fixed), {"type": "raycast", "samples_per_voxel": 4}, spp=4)
     vp = _render(scene_of(fixed), {"type": "volpath"}, spp=256)
     assert rc.mean() < 0.95 and abs(rc.mean() - vp.mean()) < 0.01, (rc.mean(), vp.mean())
+
+
+@pytest.mark.parametrize("beside", [False, True], ids=["only the instanced medium", "beside a shape's medium"])
+def test_a_medium_in_an_instanced_shapegroup_is_refused_by_name(beside):
+    """A user builds the scene with a ``shapegroup`` holding the medium's cube and an ``instance`` placing
+    it (as Mitsuba's instancing tutorial does for repeated geometry). volpath renders the instanced medium
+    (its rays meet the group's cube through the instance: image mean 0.921, a 12^3 blob). raycast reads
+    the media of the scene's own shapes: with the instanced medium alone it said "the scene has no volume.
+    Add a shape (e.g. a 'cube') ...", which the scene has; with another medium's cube beside it, it rendered
+    that one alone, silently (0.967 against volpath's 0.935 for the two). Now both are refused, a SceneError
+    naming the group's shape and the instance and saying to put the shape in the scene itself."""
+    def cube(to_world):
+        return {"type": "cube", "to_world": to_world, "bsdf": {"type": "null"},
+                "interior": _medium(_blob(), scale=4.0, vol_to_world=to_world @ UNIT_BOX)}
+
+    shapes = {"group": {"type": "shapegroup", "b": cube(T().translate([1.0, 0, 0]).scale(0.6))},
+              "copy": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"}}}
+    if beside:
+        shapes["a"] = cube(T().translate([-1.0, 0, 0]).scale(0.6))
+    scene = mi.load_dict(_scene(shapes))
+    said = _refusal(lambda: mi.render(scene))
+    assert said.startswith("SceneError: ") and "'group.b'" in said and "'copy'" in said \
+        and "in the scene itself" in said, said

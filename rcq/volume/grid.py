@@ -281,6 +281,26 @@ def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     return np.full((1, 1, 1), sigma[0], dtype=np.float32), np.linalg.inv(to_world)
 
 
+def _check_instanced_media(scene, shapes) -> None:
+    """SceneError for a medium inside a ``shapegroup`` that an ``instance`` places: volpath renders it (its
+    rays meet the group's shapes through the instance), rcq's integrators read the media of the scene's own
+    shapes and would leave it out (or, the only medium, say the scene has none)."""
+    instances = [sh.id() or "(no id)" for sh in scene.shapes() if sh.class_name() == "Instance"]
+    if not instances:
+        return
+    ours = {sh.interior_medium().ptr for sh in shapes}
+    params = mi.traverse(scene)
+    for key in params.keys():
+        node = params.properties[key][2]
+        if isinstance(node, mi.Medium) and node.class_name() in MEDIA and node.ptr not in ours:
+            where = key.split(".interior_medium.")[0] if ".interior_medium." in key else key.rsplit(".", 1)[0]
+            raise SceneError(
+                f"the medium of {where!r} lies in a shapegroup, placed by the instance(s) "
+                f"{', '.join(map(repr, sorted(instances)))}: raycast reads the media of the scene's own shapes, "
+                "not instanced ones; put the medium's shape in the scene itself (its to_world the instance's "
+                "to_world times its own) instead of in a shapegroup")
+
+
 def _no_volume() -> SceneError:
     return SceneError(
         "the scene has no volume. Add a shape (e.g. a 'cube') with a 'null' BSDF "
@@ -294,6 +314,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
     A scene with several media is refused here (naming their shapes); the
     renderer reads them all with :func:`find_grids`."""
     shapes = volume_shapes(scene)
+    _check_instanced_media(scene, shapes)
     if not shapes:
         raise _no_volume()
     _check_null_bsdfs(shapes)
@@ -314,6 +335,7 @@ def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None 
     gridvolume only holds new values is rebound to them (:func:`_rebound`)
     instead of being placed and checked anew."""
     shapes = volume_shapes(scene)
+    _check_instanced_media(scene, shapes)
     if not shapes:
         raise _no_volume()
     _check_null_bsdfs(shapes)
