@@ -96,7 +96,8 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         else:  # several media (or one in several shapes): each piece in its medium by volpath's rule
             ptrs = [g.medium.ptr for g in grids]
             start = ptrs.index(medium.ptr) if medium is not None and medium.ptr in ptrs else -1
-            pieces = media_pieces(scene, [g.medium for g in grids], ray.o, ray.d, ray.maxt, active, start)
+            pieces = media_pieces(scene, [g.medium for g in grids], ray.o, ray.d, ray.maxt, active, start,
+                                  shapes=[g.shapes for g in grids])
             tau = np.zeros(o.shape[0])
             for t_in, t_out, which in pieces:
                 lo = np.array(dr.maximum(t_in, 0.0), dtype=np.float64)

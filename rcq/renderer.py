@@ -790,7 +790,8 @@ class VolumeRenderer:
             media = [p.grid.medium for p in plans]
             ptrs = [m.ptr for m in media]
             start = ptrs.index(sensor_medium.ptr) if sensor_medium is not None and sensor_medium.ptr in ptrs else -1
-            pieces = media_pieces(scene, media, ray.o, ray.d, ray.maxt, active, start)
+            pieces = media_pieces(scene, media, ray.o, ray.d, ray.maxt, active, start,
+                                  shapes=[p.grid.shapes for p in plans])
             C, T, steps = march_volumes(plans, ray.o, ray.d, ray.maxt, active, pieces, background=bg,
                                         jitter=jitter)
             return C, T, L_env, steps

@@ -140,3 +140,46 @@ def test_a_medium_in_an_instanced_shapegroup_is_refused_by_name(beside):
     said = _refusal(lambda: mi.render(scene))
     assert said.startswith("SceneError: ") and "'group.b'" in said and "'copy'" in said \
         and "in the scene itself" in said, said
+
+
+_HOMOGENEOUS_SPHERE = r"""
+import sys
+import rcq
+rcq.set_variant("llvm_ad_rgb")
+import mitsuba as mi
+import numpy as np
+T = mi.ScalarTransform4f
+scene = mi.load_dict({
+    "type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 4},
+    "sensor": {"type": "perspective", "fov": 40,
+               "to_world": T().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]),
+               "film": {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}}},
+    "sun": {"type": "directional", "direction": [0.3, -0.5, -1], "irradiance": 3.0},
+    "ball": {"type": "sphere", "bsdf": {"type": "null"},
+             "interior": {"type": "homogeneous", "sigma_t": 1.5, "albedo": 0.7}}})
+img = np.array(mi.render(scene, spp=4))
+print(float(img.mean()), int(np.isfinite(img).all()))
+"""
+
+
+def test_single_scattering_in_a_homogeneous_sphere_finishes():
+    """A user renders Mitsuba's most common participating medium, a ``homogeneous`` one (sigma_t 1.5,
+    albedo 0.7) in a ``sphere``, lit by a sun, with ``raycast`` (16x16, 4 spp). The render never finished:
+    Mitsuba leaves a homogeneous medium's box unbounded (``intersect_aabb``), and a shadow ray from a sample
+    that float rounding puts on the far side of the sphere's surface misses it, so its piece inside the
+    medium ran to infinity and its march never ended (still running after 12 minutes, killed; at 1, 2 or 3
+    spp, other rays, it finished). Now a homogeneous medium is bounded by its shapes' bounding box: the
+    render takes 0.4 s, mean 0.0188 (volpath, single scattering at 4096 spp: 0.0200; 0.0187 is raycast's 4
+    samples across the one-voxel grid, 0.0200 at 64). Run in a child process, so that the old hang fails
+    the test."""
+    import subprocess
+    import sys
+
+    try:
+        out = subprocess.run([sys.executable, "-c", _HOMOGENEOUS_SPHERE], capture_output=True, text=True,
+                             timeout=90)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the render of a homogeneous sphere with a sun did not finish in 90 s")
+    assert out.returncode == 0, out.stderr[-2000:]
+    mean, finite = out.stdout.split()
+    assert finite == "1" and 0.015 < float(mean) < 0.022, out.stdout

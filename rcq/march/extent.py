@@ -42,6 +42,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.march.intervals import local_ray
+
 
 def shape_is_grid_box(shape, to_world: np.ndarray, rtol: float = 1e-5) -> bool:
     """Whether ``shape`` is a cube whose corners are the grid box's (``to_world``: unit cube -> world)."""
@@ -93,6 +95,26 @@ def _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max: int):
     return t_in, t_out, count
 
 
+def medium_box(medium, shapes, ray):
+    """``(t_in, t_out)`` of the medium's box along ``ray``: ``Medium::intersect_aabb``, except for a
+    homogeneous medium, whose box Mitsuba leaves unbounded (it is wherever its shapes are): there the
+    bounding box of its ``shapes``, which holds their insides (and is the box of rcq's one-voxel grid of it).
+    Unbounded, a piece whose exit surface the walk misses (a shadow ray from a sample that float rounding
+    puts on the far side of a sphere's surface) ran to infinity, and its march never ended."""
+    if not medium.is_homogeneous() or not shapes:
+        _, t_in, t_out = medium.intersect_aabb(ray)
+        return t_in, t_out
+    lo = np.min([np.array(sh.bbox().min, np.float64) for sh in shapes], axis=0)
+    hi = np.max([np.array(sh.bbox().max, np.float64) for sh in shapes], axis=0)
+    to_local = np.eye(4)
+    to_local[:3, :3] = np.diag(1.0 / np.maximum(hi - lo, 1e-30))
+    to_local[:3, 3] = -lo * np.diag(to_local)[:3]
+    # the slab test in the box's unit frame (BoundingBox3f.ray_intersect takes only the first variant's
+    # rays in Mitsuba 3.9.1's bindings: refused in a spectral variant after an RGB one)
+    _, _, _, t_in, t_out = local_ray(to_local, ray.o, ray.d)
+    return t_in, t_out
+
+
 def medium_intervals(scene, shape, medium, o, d, maxt, active, inside0=False, k_max: int | None = None):
     """The pieces ``[(t_in, t_out), ...]`` of the rays ``o + t d`` where the medium is, in ray order
     (an empty piece has ``t_in > t_out``).
@@ -105,7 +127,7 @@ def medium_intervals(scene, shape, medium, o, d, maxt, active, inside0=False, k_
         _, _, count = _walk(scene, shape_ptr, o, d, maxt, active, inside0, 1)
         k_max = max(int(dr.max(count)[0]) if dr.width(count) else 0, 1)
     t_in, t_out, _ = _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max)
-    _, box_in, box_out = medium.intersect_aabb(mi.Ray3f(o, d))
+    box_in, box_out = medium_box(medium, [shape], mi.Ray3f(o, d))
     return [(dr.maximum(t_a, box_in), dr.minimum(t_b, box_out)) for t_a, t_b in zip(t_in, t_out, strict=True)]
 
 
@@ -170,7 +192,7 @@ def next_medium(table, si, d, current):
     return nxt
 
 
-def media_pieces(scene, media, o, d, maxt, active, start=-1, k_max: int | None = None):
+def media_pieces(scene, media, o, d, maxt, active, start=-1, k_max: int | None = None, shapes=None):
     """The pieces ``[(t_in, t_out, which), ...]`` of the rays ``o + t d`` in ray order, each inside one
     medium ``media[which]`` (``mi.Int32``; -1 and ``t_in > t_out``: an empty piece), clipped to that
     medium's world-axis-aligned box.
@@ -179,7 +201,8 @@ def media_pieces(scene, media, o, d, maxt, active, start=-1, k_max: int | None =
     sensor's medium; -1: none) and becomes, at every medium-transition surface
     the ray crosses, that shape's interior (entering) or exterior (leaving).
     Where two shapes overlap, the medium is therefore the one whose surface
-    was crossed last, as in volpath; the pieces never overlap.
+    was crossed last, as in volpath; the pieces never overlap. ``shapes``: the
+    shapes of each medium (bounding a homogeneous one, :func:`medium_box`).
     """
     table = transition_table(scene, media)
     if k_max is None:
@@ -187,7 +210,7 @@ def media_pieces(scene, media, o, d, maxt, active, start=-1, k_max: int | None =
         k_max = max(int(dr.max(count)[0]) if dr.width(count) else 0, 1)
     t_in, t_out, which, _ = _walk_media(scene, table, o, d, maxt, active, start, k_max)
     ray = mi.Ray3f(o, d)
-    boxes = [m.intersect_aabb(ray)[1:] for m in media]
+    boxes = [medium_box(m, shapes[v] if shapes else (), ray) for v, m in enumerate(media)]
     out = []
     for a, b, w in zip(t_in, t_out, which, strict=True):
         lo, hi = mi.Float(a), mi.Float(b)

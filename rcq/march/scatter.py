@@ -77,7 +77,7 @@ import numpy as np
 
 from rcq.errors import OptionError
 from rcq.march import segments
-from rcq.march.extent import next_medium
+from rcq.march.extent import medium_box, next_medium
 from rcq.march.intervals import unit_box_interval
 from rcq.optics.phase import hg, opaque
 from rcq.volume.grid import Grid
@@ -161,7 +161,7 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M, 
     a = M @ mi.Point3f(x)
     b = M @ mi.Vector3f(w)
     ray = mi.Ray3f(mi.Point3f(x), mi.Vector3f(w))
-    _, box_in, box_out = exit.medium.intersect_aabb(ray)
+    box_in, box_out = medium_box(exit.medium, [exit.shape], ray)
     lo = dr.maximum(box_in, 0.0)
     hi = dr.minimum(box_out, t_max)
     shape_ptr = mi.ShapePtr(exit.shape)
@@ -228,7 +228,7 @@ def _media_frames(exit: MediaExit, ray):
     frames = []
     for g, step in zip(exit.grids, exit.steps, strict=True):
         M = mi.Transform4f(g.to_local.astype(np.float32).tolist())
-        _, t_in, t_out = g.medium.intersect_aabb(ray)
+        t_in, t_out = medium_box(g.medium, g.shapes, ray)
         frames.append((g.lookup, M @ ray.o, M @ ray.d, t_in, t_out, dr.opaque(mi.Float, g.scale),
                        dr.opaque(mi.Float, step)))
     return frames
