@@ -74,14 +74,17 @@ def test_a_medium_without_emitter_sampling_scatters_no_delta_light():
         assert abs(rc - vp) < 0.1 * sun, means
 
 
-def _box_obj(path, half, clockwise):
+def _box_obj(path, half, clockwise=False, bottomless=False):
     """A closed box mesh [-half, half]^3 as an OBJ, its faces wound counter-clockwise seen from outside
-    (normals outwards, as Mitsuba expects) or, ``clockwise``, the other way round."""
+    (normals outwards, as Mitsuba expects) or, ``clockwise``, the other way round; ``bottomless``: without
+    its two triangles at z = -half (an open mesh)."""
     lo, hi = -half, half
     v = [(x, y, z) for z in (lo, hi) for y in (lo, hi) for x in (lo, hi)]
     v = [v[0], v[1], v[3], v[2], v[4], v[5], v[7], v[6]]
     faces = [(1, 3, 2), (1, 4, 3), (5, 6, 7), (5, 7, 8), (1, 2, 6), (1, 6, 5), (2, 3, 7), (2, 7, 6),
              (3, 4, 8), (3, 8, 7), (4, 1, 5), (4, 5, 8)]
+    if bottomless:
+        faces = faces[2:]
     with open(path, "w") as f:
         f.writelines("v %g %g %g\n" % p for p in v)
         f.writelines("f %d %d %d\n" % (t[::-1] if clockwise else t) for t in faces)
@@ -183,3 +186,22 @@ def test_single_scattering_in_a_homogeneous_sphere_finishes():
     assert out.returncode == 0, out.stderr[-2000:]
     mean, finite = out.stdout.split()
     assert finite == "1" and 0.015 < float(mean) < 0.022, out.stdout
+
+
+@pytest.mark.parametrize("how", ["cylinder", "disk", "bottomless obj"])
+def test_a_medium_shape_that_is_not_closed_is_refused_by_name(how, tmp_path):
+    """A user bounds the medium by a ``cylinder`` (the README listed it among the shapes raycast reads; but
+    Mitsuba's cylinder has no caps), a ``disk``, or an OBJ box missing its bottom face. volpath's rays that
+    enter the shape and leave its inside through the opening keep the medium (no surface says they left)
+    and escape in it, which renders black: measured (16x16, a 12^3 blob, volpath 256 spp) the cylinder seen
+    from the side, raycast 0.924 against volpath 0.846; the disk seen obliquely, 0.956 against 0.796; the
+    bottomless box seen from above, 0.927 against 0.848 (raycast marched on to the medium's box). Now each
+    is refused, a SceneError naming the shape, its class and why it is open, and saying to close it."""
+    shape = {"cylinder": {"type": "cylinder", "p0": [0, 0, -1], "p1": [0, 0, 1], "radius": 0.9},
+             "disk": {"type": "disk"},
+             "bottomless obj": {"type": "obj", "filename": _box_obj(tmp_path / "open.obj", 0.8, bottomless=True)}}[how]
+    d = _scene({"vol": dict(shape, bsdf={"type": "null"}, interior=_medium(_blob()))})
+    said = _refusal(lambda: mi.render(mi.load_dict(d)))
+    assert said.startswith("SceneError: ") and "'vol'" in said and "is not closed" in said, said
+    assert ("4 of its edges lie in one face only" if how == "bottomless obj" else "Mitsuba's" if how == "cylinder"
+            else "bounds no inside") in said, said

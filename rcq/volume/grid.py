@@ -281,6 +281,42 @@ def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     return np.full((1, 1, 1), sigma[0], dtype=np.float32), np.linalg.inv(to_world)
 
 
+#: Mitsuba's shapes that bound no inside: the cylinder has no caps, the disk and the rectangle are flat
+_OPEN_SHAPES = {"Cylinder": "Mitsuba's cylinder has no caps", "Disk": "a disk bounds no inside",
+                "Rectangle": "a rectangle bounds no inside"}
+
+
+def _open_edges(shape) -> int:
+    """How many edges of a mesh lie in one face only (0: closed), its vertices welded by position (a
+    ``cube`` repeats each corner once per face)."""
+    params = mi.traverse(shape)
+    if "vertex_positions" not in params or "faces" not in params:
+        return 0
+    verts = np.array(params["vertex_positions"], dtype=np.float64).reshape(-1, 3)
+    faces = np.array(params["faces"], dtype=np.int64).reshape(-1, 3)
+    weld = np.unique(verts, axis=0, return_inverse=True)[1].ravel()
+    edges = np.sort(weld[np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])], axis=1)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    return int((np.unique(edges, axis=0, return_counts=True)[1] == 1).sum()) if edges.size else 0
+
+
+def _check_closed(shapes) -> None:
+    """Every medium's shape is closed. volpath's ray that enters an open shape and leaves its inside through
+    the opening keeps the medium (no surface says it left) and escapes in it, which renders black; rcq
+    marched on to the medium's box instead, another image."""
+    for shape in shapes:
+        name = shape.class_name()
+        why = _OPEN_SHAPES.get(name)
+        if why is None and shape.is_mesh():
+            n = _open_edges(shape)
+            why = f"{n} of its edges lie in one face only" if n else None
+        if why is not None:
+            raise SceneError(
+                f"the medium's shape {shape.id() or name!r} ({name}) is not closed ({why}): volpath's rays "
+                "that leave its inside through the opening carry the medium away and render black; bound the "
+                "medium by a closed shape (a cube, a sphere, a closed obj/ply mesh, e.g. a cylinder with caps)")
+
+
 def _check_instanced_media(scene, shapes) -> None:
     """SceneError for a medium inside a ``shapegroup`` that an ``instance`` places: volpath renders it (its
     rays meet the group's shapes through the instance), rcq's integrators read the media of the scene's own
@@ -318,6 +354,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
     if not shapes:
         raise _no_volume()
     _check_null_bsdfs(shapes)
+    _check_closed(shapes)
     _check_outward(scene, shapes)
     if len(shapes) > 1:
         raise SceneError(
@@ -339,6 +376,7 @@ def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None 
     if not shapes:
         raise _no_volume()
     _check_null_bsdfs(shapes)
+    _check_closed(shapes)
     _check_outward(scene, shapes)
     grids: list[Grid] = []
     for shape in shapes:
