@@ -71,7 +71,7 @@ def _to_color(spec):
     """The variant's spectrum -> ``mi.Color3f`` (mono: grey)."""
     _rgb_only()
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
-        v = spec[0] if dr.size_v(spec) != 1 else spec
+        v = spec[0] if dr.size_v(spec) == 1 else spec  # a Color1f: its one channel (a Float: itself)
         return mi.Color3f(v, v, v)
     return mi.Color3f(spec)
 

@@ -205,3 +205,29 @@ def test_a_medium_shape_that_is_not_closed_is_refused_by_name(how, tmp_path):
     assert said.startswith("SceneError: ") and "'vol'" in said and "is not closed" in said, said
     assert ("4 of its edges lie in one face only" if how == "bottomless obj" else "Mitsuba's" if how == "cylinder"
             else "bounds no inside") in said, said
+
+
+def test_a_mono_variant_scatters_the_sky_and_composites_back_to_front():
+    """A user renders in ``llvm_ad_mono`` (which raycast's refusal in spectral variants recommends): a
+    medium of albedo 0.6 under a constant sky of 0.5 (physical single scattering), and a window TF composited
+    ``back_to_front``. Both failed in ``mi.render`` with "TypeError: mitsuba.Color3f.__setitem__(): could not
+    initialize element with a value of type 'mitsuba.Color1f'": the conversion of the variant's spectrum to
+    grey took a ``Color1f`` for its channel (the test ``size_v != 1`` chose the wrong branch). Now the sky's
+    scattering renders as volpath's (mean 0.4767 against 0.4767, single scattering, 1024 spp) and back to
+    front gives front to back's image (to 1.2e-7)."""
+    import rcq
+
+    try:
+        rcq.set_variant("llvm_ad_mono")
+        d = _scene({"cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": _medium(_blob(), albedo=0.6)}})
+        d["sky"] = {"type": "constant", "radiance": 0.5}
+        rc = _render(d, {"type": "raycast", "samples_per_voxel": 4}, spp=16)
+        vp = _render(d, {"type": "volpath", "max_depth": 2}, spp=1024)
+        assert rc.shape[-1] == 1 and abs(rc.mean() - vp.mean()) < 0.005, (rc.mean(), vp.mean())
+        d["cube"]["interior"] = _medium(_blob())
+        tf = {"type": "raycast", "tf": "window", "tf_lo": 0.3, "tf_hi": 1.0, "tf_alpha": 0.3}
+        ftb = _render(d, tf, spp=1)
+        btf = _render(d, dict(tf, compositing="back_to_front"), spp=1)
+        assert ftb.max() > 0.3 and np.abs(ftb - btf).max() < 1e-5
+    finally:
+        rcq.set_variant("llvm_ad_rgb")

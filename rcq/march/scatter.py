@@ -361,7 +361,7 @@ def _color(spec):
         raise OptionError(f"raycast: variant {mi.variant()!r} is spectral: single scattering works in RGB; "
                           "use an *_rgb or *_mono variant (e.g. llvm_ad_rgb)")
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
-        v = spec[0] if dr.size_v(spec) != 1 else spec
+        v = spec[0] if dr.size_v(spec) == 1 else spec  # a Color1f: its one channel (a Float: itself)
         return mi.Color3f(v, v, v)
     return mi.Color3f(spec)
 
