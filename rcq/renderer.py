@@ -45,7 +45,7 @@ from rcq.march.adjoint_tf import (
     voxel_shading,
 )
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box, transition_table
-from rcq.march.lights import scene_lights, view_direction
+from rcq.march.lights import MANY_VIEWS, scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
 from rcq.march.scatter import MediaExit, Scattering, ShapeExit, env_draw, make_source, ray_seed, with_environment
 from rcq.march.skip import Skipper, empty_blocks
@@ -533,7 +533,10 @@ class VolumeRenderer:
             # rendered, as the image takes it (Mitsuba's sample() is not told the sensor:
             # tests/test_review4.py's xfail), so that a gradient is the derivative of the image rendered
             if scene.sensors():
-                return lights, view_direction(scene, scene.sensors()[0])
+                first = scene.sensors()[0]
+                if self.options.order != "pre" and first.class_name() in MANY_VIEWS:
+                    return lights, (0.0, 0.0, 1.0)  # post-classified: each sample's own ray (as without sensors)
+                return lights, view_direction(scene, first)
             # a scene without sensors (the camera given to mi.render, as multi-view fits do): post-classified
             # shading takes each sample's own ray and needs no view; pre-classified has none it could know
             if self.options.order == "pre":

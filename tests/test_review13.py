@@ -231,3 +231,52 @@ def test_a_mono_variant_scatters_the_sky_and_composites_back_to_front():
         assert ftb.max() > 0.3 and np.abs(ftb - btf).max() < 1e-5
     finally:
         rcq.set_variant("llvm_ad_rgb")
+
+
+def _shaded_scene(sensor, extra=None):
+    d = _scene({"cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": _medium(_blob())}},
+               sun={"type": "directional", "direction": [0.3, -0.5, -1], "irradiance": 3.0}, **(extra or {}))
+    if sensor is None:
+        del d["sensor"]
+    else:
+        d["sensor"] = sensor
+    return d
+
+
+_ONE_PIXEL = {"type": "hdrfilm", "width": 1, "height": 1, "rfilter": {"type": "box"}}
+_LOOK = T().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
+_SENSORS = {
+    "batch": {"type": "batch", "a": {"type": "perspective", "fov": 40, "to_world": _LOOK},
+              "b": {"type": "perspective", "fov": 40, "to_world": T().look_at(origin=[5, 0, 0], target=[0, 0, 0],
+                                                                              up=[0, 1, 0])},
+              "film": {"type": "hdrfilm", "width": 32, "height": 16, "rfilter": {"type": "box"}}},
+    "radiancemeter": {"type": "radiancemeter", "origin": [0.1, 0, 5], "direction": [0, 0, -1], "film": _ONE_PIXEL},
+    "irradiancemeter": None,  # on a rectangle facing the volume
+}
+
+
+@pytest.mark.parametrize("order", ["post", "pre"])
+@pytest.mark.parametrize("kind", list(_SENSORS))
+def test_phong_shading_with_a_batch_or_a_meter_sensor(kind, order):
+    """A user shades a TF scene (``shading="phong"``, a sun) seen by a ``batch`` sensor (two cameras side by
+    side on one film, as Mitsuba's multi-view examples do), a ``radiancemeter`` or an ``irradiancemeter`` on
+    a rectangle. ``mi.render`` failed with a bare ``KeyError: 'to_world'``: the shading's view direction was
+    read from the first sensor's traversed ``to_world``, which these sensors do not traverse, even for
+    ``order="post"``, which shades each sample for its own ray and needs no view. Now ``post`` renders with
+    every sensor; ``pre`` takes a radiancemeter's direction (``world_transform()``) and refuses a batch or an
+    irradiancemeter (no one view direction) by name, saying to use ``order="post"``."""
+    tf = {"type": "raycast", "tf": "window", "tf_lo": 0.3, "tf_hi": 1.0, "tf_alpha": 0.3, "shading": "phong",
+          "order": order}
+    sensor = _SENSORS[kind]
+    extra = None
+    if sensor is None:
+        extra = {"meter": {"type": "rectangle", "to_world": T().translate([0, 0, 3]) @ T().rotate([1, 0, 0], 180)
+                           @ T().scale(0.5), "sensor": {"type": "irradiancemeter", "film": _ONE_PIXEL}}}
+    scene = mi.load_dict(dict(_shaded_scene(sensor, extra), integrator=tf))
+    if order == "pre" and kind != "radiancemeter":
+        said = _refusal(lambda: mi.render(scene, spp=4))
+        assert said.startswith("SceneError: ") and "order='post'" in said \
+            and ("BatchSensor" if kind == "batch" else "IrradianceMeter") in said, said
+        return
+    img = np.array(mi.render(scene, spp=4))
+    assert np.isfinite(img).all() and img.max() > 0.05, img.max()

@@ -53,10 +53,22 @@ def scene_lights(scene, purpose: str = "shading") -> list[Light]:
     return lights
 
 
+#: sensors whose rays have no one direction: several cameras, a hemisphere of directions
+MANY_VIEWS = {"BatchSensor": "a batch of several cameras", "IrradianceMeter": "a hemisphere of directions"}
+
+
 def view_direction(scene, sensor=0) -> tuple:
-    """Unit direction from the volume towards the camera (minus its forward axis); ``sensor``: the
-    scene's sensor index or a sensor object (the one being rendered)."""
-    params = mi.traverse(scene.sensors()[sensor] if isinstance(sensor, int) else sensor)
-    m = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+    """Unit direction from the volume towards the camera (minus its forward axis, from the sensor's
+    ``world_transform()``: a ``radiancemeter``, which traverses no ``to_world``, has its direction there);
+    ``sensor``: the scene's sensor index or a sensor object (the one being rendered). SceneError for a
+    sensor of :data:`MANY_VIEWS`, which has no one direction."""
+    sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+    many = MANY_VIEWS.get(sensor.class_name())
+    if many is not None:
+        raise SceneError(
+            f"order='pre' with shading shades each voxel once, for one view direction (the scene's first "
+            f"sensor's), and that sensor, {sensor.class_name()}, is {many}, with none: use order='post' (each "
+            "sample shaded for its own ray), or put a camera first among the scene's sensors")
+    m = np.array(sensor.world_transform().matrix, dtype=np.float64).reshape(4, 4)
     forward = m[:3, 2] / np.linalg.norm(m[:3, 2])
     return tuple(float(-c) for c in forward)
