@@ -280,3 +280,23 @@ def test_phong_shading_with_a_batch_or_a_meter_sensor(kind, order):
         return
     img = np.array(mi.render(scene, spp=4))
     assert np.isfinite(img).all() and img.max() > 0.05, img.max()
+
+
+@pytest.mark.parametrize("medium", ["homogeneous sphere", "1x6x6 grid"])
+@pytest.mark.parametrize("mode", ["physical", "TF"])
+def test_error_target_on_a_grid_with_a_one_voxel_axis(medium, mode):
+    """A user asks for ``error_target=0.01`` (the adaptive step) on a ``homogeneous`` medium in a sphere
+    (rcq reads it as a one-voxel grid) or on a 1x6x6 grid (a single slice). ``mi.render`` failed with
+    numpy's "ValueError: can't extend empty axis 2 using modes other than 'constant' or 'empty'": the
+    derivative bounds padded the forward differences along an axis of one voxel, which has none. Now such an
+    axis's differences are 0 (the lookup is constant along it) and the image lies within the target of the
+    uniform f = 64 image (measured: at most 3.1e-5 apart on these)."""
+    rng = np.random.default_rng(5)
+    interior = ({"type": "homogeneous", "sigma_t": 0.6, "albedo": 0.0} if medium == "homogeneous sphere"
+                else _medium(rng.uniform(0.0, 1.0, (1, 6, 6)), scale=1.5))
+    shape = "sphere" if medium == "homogeneous sphere" else "cube"
+    d = _scene({"vol": {"type": shape, "bsdf": {"type": "null"}, "interior": interior}}, sky=0.5)
+    tf = {} if mode == "physical" else {"tf": "window", "tf_lo": 0.3, "tf_hi": 1.0, "tf_alpha": 0.3}
+    adaptive = _render(d, {"type": "raycast", "error_target": 0.01, "jitter": False, **tf}, spp=1)
+    uniform = _render(d, {"type": "raycast", "samples_per_voxel": 64, "jitter": False, **tf}, spp=1)
+    assert np.abs(uniform - 0.5).max() > 0.05 and np.abs(adaptive - uniform).max() < 0.01

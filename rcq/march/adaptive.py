@@ -122,6 +122,9 @@ def _max_abs_diff(data: np.ndarray, axes, k: int) -> np.ndarray:
     """Per block, the largest |forward difference| along ``axes`` over the block's stencil."""
     d = np.asarray(data, np.float64)
     for ax in axes:
+        if d.shape[ax] < 2:  # one voxel along ax (a homogeneous medium's grid, a 1xNxN slab): no difference
+            d = np.zeros_like(d)
+            continue
         d = np.diff(d, axis=ax)
         pad = [(0, 0)] * 3
         pad[ax] = (0, 1)
