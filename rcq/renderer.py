@@ -114,6 +114,11 @@ class Cache:
         self.key, self.value = None, None
 
 
+#: the samples per voxel below which a homogeneous medium's single scattering is warned of (its voxel is its
+#: shape's box: a sphere under a sun, 19 % too dark at f = 2, 6.5 % at 4, 0.5 % at 16)
+HOMOGENEOUS_SCATTER_F = 16.0
+
+
 def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0), *, scatter=None,
               caches: dict | None = None, with_color: bool | None = None, behind: float = 0.0) -> MarchPlan:
     """The march's pieces for ``opts`` on ``grid``: ``lights`` shade (or scatter, with
@@ -473,6 +478,18 @@ class VolumeRenderer:
             warnings.warn(
                 f"albedo {g.albedo} and an environment emitter, but env_samples=0: the environment's "
                 "scattered light is left out (volpath includes it)",
+                stacklevel=3,
+            )
+        f = self.options.samples_per_voxel
+        if g.albedo and g.medium is not None and g.medium.is_homogeneous() and f < HOMOGENEOUS_SCATTER_F and (
+                self._volume_lights(g, scene_lights(scene, "scattering"))
+                or (scene.environment() is not None and self.options.env_samples > 0)):
+            # its one voxel is its shape's box: f samples across the whole medium
+            warnings.warn(
+                f"the homogeneous medium of {g.shape_id or 'a shape'!r} scatters (albedo {g.albedo:g}) and is "
+                f"one voxel, its shape's box ({g.voxel_length:.3g} across): samples_per_voxel={f:g} takes "
+                f"{f:g} samples across it, too few for its single scattering (2 gave a sphere's 19 % less light "
+                f"than volpath, 16 gave 0.5 %); set samples_per_voxel to {HOMOGENEOUS_SCATTER_F:g} or more",
                 stacklevel=3,
             )
 

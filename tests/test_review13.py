@@ -300,3 +300,29 @@ def test_error_target_on_a_grid_with_a_one_voxel_axis(medium, mode):
     adaptive = _render(d, {"type": "raycast", "error_target": 0.01, "jitter": False, **tf}, spp=1)
     uniform = _render(d, {"type": "raycast", "samples_per_voxel": 64, "jitter": False, **tf}, spp=1)
     assert np.abs(uniform - 0.5).max() > 0.05 and np.abs(adaptive - uniform).max() < 0.01
+
+
+def test_a_scattering_homogeneous_medium_at_few_samples_is_warned_of():
+    """A user renders a homogeneous sphere (sigma_t 1.5, albedo 0.7, radius 1) under a sun with raycast's
+    defaults. rcq reads a homogeneous medium as one voxel, its shape's box, so ``samples_per_voxel=2`` puts 2
+    samples across the whole sphere: absorption is exact at any step (constant extinction), but single
+    scattering is a quadrature of the in-scattered light, and came out 19 % dark against volpath without a
+    word (image mean 0.0162 against 0.0200, single scattering at 4096 spp; 0.0187 at f = 4, 0.0199 at 16).
+    Now a UserWarning names the medium's shape, the option and the value to set (16), and at 16 the image is
+    within 3 % of volpath's (32 spp; the pixels' own noise); absorption only (albedo 0) is not warned of."""
+    def ball(albedo):
+        return _scene({"ball": {"type": "sphere", "bsdf": {"type": "null"},
+                                "interior": {"type": "homogeneous", "sigma_t": 1.5, "albedo": albedo}}},
+                      sky=0.0, sun={"type": "directional", "direction": [0.3, -0.5, -1], "irradiance": 3.0})
+
+    with pytest.warns(UserWarning, match="homogeneous medium of 'ball' scatters.*samples_per_voxel to 16"):
+        dark = _render(ball(0.7), {"type": "raycast"}, spp=32)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # neither at 16 nor without scattering
+        fine = _render(ball(0.7), {"type": "raycast", "samples_per_voxel": 16}, spp=32)
+        _render(ball(0.0), {"type": "raycast"}, spp=1)
+    vp = _render(ball(0.7), {"type": "volpath", "max_depth": 2}, spp=2048)
+    assert dark.mean() < 0.9 * vp.mean() and abs(fine.mean() / vp.mean() - 1.0) < 0.03, \
+        (dark.mean(), fine.mean(), vp.mean())
