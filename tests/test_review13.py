@@ -326,3 +326,35 @@ def test_a_scattering_homogeneous_medium_at_few_samples_is_warned_of():
     vp = _render(ball(0.7), {"type": "volpath", "max_depth": 2}, spp=2048)
     assert dark.mean() < 0.9 * vp.mean() and abs(fine.mean() / vp.mean() - 1.0) < 0.03, \
         (dark.mean(), fine.mean(), vp.mean())
+
+
+def _uv_sphere_obj(path, radius=0.9, nu=16, nv=8):
+    """A UV sphere as exporters write it: the seam's and the poles' vertices repeated (one per UV), their
+    positions equal up to rounding (0.9 sin(2 pi) = -2e-16 where the first column has 0)."""
+    verts = [(radius * np.sin(np.pi * j / nv) * np.cos(2 * np.pi * i / nu),
+              radius * np.sin(np.pi * j / nv) * np.sin(2 * np.pi * i / nu), radius * np.cos(np.pi * j / nv))
+             for j in range(nv + 1) for i in range(nu + 1)]
+    faces = []
+    for j in range(nv):
+        for i in range(nu):
+            a, b = j * (nu + 1) + i + 1, j * (nu + 1) + i + 2
+            c, d = b + nu + 1, a + nu + 1
+            faces += ([(a, d, b)] if j > 0 else []) + ([(b, d, c)] if j < nv - 1 else [])
+    with open(path, "w") as f:
+        f.writelines("v %.9g %.9g %.9g\n" % v for v in verts)
+        f.writelines(f"vt {k / len(verts):g} 0\n" for k in range(len(verts)))
+        f.writelines("f %d/%d %d/%d %d/%d\n" % (a, a, b, b, c, c) for a, b, c in faces)
+    return str(path)
+
+
+def test_a_closed_mesh_with_repeated_seam_vertices_is_not_refused(tmp_path):
+    """A user's medium in a UV sphere exported as an OBJ with texture coordinates: the seam's and the poles'
+    vertices are repeated, at positions equal up to rounding (-2e-16 for 0). The closedness check of this
+    review (vertices welded by exact position) counted 46 edges in one face only and refused the closed
+    mesh as open. Now vertices are welded to 1e-6 of the mesh's size: it renders as volpath does (image mean
+    0.9319 against 0.9315)."""
+    d = _scene({"vol": {"type": "obj", "filename": _uv_sphere_obj(tmp_path / "uv.obj"), "bsdf": {"type": "null"},
+                        "interior": _medium(_blob())}})
+    rc = _render(d, {"type": "raycast", "samples_per_voxel": 4}, spp=4)
+    vp = _render(d, {"type": "volpath"}, spp=256)
+    assert rc.mean() < 0.95 and abs(rc.mean() - vp.mean()) < 0.01, (rc.mean(), vp.mean())

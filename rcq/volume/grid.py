@@ -287,14 +287,19 @@ _OPEN_SHAPES = {"Cylinder": "Mitsuba's cylinder has no caps", "Disk": "a disk bo
 
 
 def _open_edges(shape) -> int:
-    """How many edges of a mesh lie in one face only (0: closed), its vertices welded by position (a
-    ``cube`` repeats each corner once per face)."""
+    """How many edges of a mesh lie in one face only (0: closed), its vertices welded by position to 1e-6 of
+    its size (a ``cube`` repeats each corner once per face; an exporter repeats a UV seam's vertices, a
+    sphere's poles, with rounding noise such as 0.9 sin(2 pi) = -2e-16 for 0)."""
     params = mi.traverse(shape)
     if "vertex_positions" not in params or "faces" not in params:
         return 0
     verts = np.array(params["vertex_positions"], dtype=np.float64).reshape(-1, 3)
     faces = np.array(params["faces"], dtype=np.int64).reshape(-1, 3)
-    weld = np.unique(verts, axis=0, return_inverse=True)[1].ravel()
+    if verts.size == 0 or faces.size == 0:
+        return 0
+    size = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))
+    cells = np.rint((verts - verts.min(axis=0)) / max(1e-6 * size, 1e-30)).astype(np.int64)
+    weld = np.unique(cells, axis=0, return_inverse=True)[1].ravel()
     edges = np.sort(weld[np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])], axis=1)
     edges = edges[edges[:, 0] != edges[:, 1]]
     return int((np.unique(edges, axis=0, return_counts=True)[1] == 1).sum()) if edges.size else 0
