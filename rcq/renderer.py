@@ -45,7 +45,7 @@ from rcq.march.adjoint_tf import (
     voxel_shading,
 )
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box, transition_table
-from rcq.march.lights import scene_lights, view_direction
+from rcq.march.lights import MANY_VIEWS, scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
 from rcq.march.scatter import MediaExit, Scattering, ShapeExit, env_draw, make_source, ray_seed, with_environment
 from rcq.march.skip import Skipper, empty_blocks
@@ -71,7 +71,7 @@ def _to_color(spec):
     """The variant's spectrum -> ``mi.Color3f`` (mono: grey)."""
     _rgb_only()
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
-        v = spec[0] if dr.size_v(spec) != 1 else spec
+        v = spec[0] if dr.size_v(spec) == 1 else spec  # a Color1f: its one channel (a Float: itself)
         return mi.Color3f(v, v, v)
     return mi.Color3f(spec)
 
@@ -112,6 +112,11 @@ class Cache:
 
     def clear(self) -> None:
         self.key, self.value = None, None
+
+
+#: the samples per voxel below which a homogeneous medium's single scattering is warned of (its voxel is its
+#: shape's box: a sphere under a sun, 19 % too dark at f = 2, 6.5 % at 4, 0.5 % at 16)
+HOMOGENEOUS_SCATTER_F = 16.0
 
 
 def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0), *, scatter=None,
@@ -480,6 +485,18 @@ class VolumeRenderer:
                 "scattered light is left out (volpath includes it)",
                 stacklevel=3,
             )
+        f = self.options.samples_per_voxel
+        if g.albedo and g.medium is not None and g.medium.is_homogeneous() and f < HOMOGENEOUS_SCATTER_F and (
+                self._volume_lights(g, scene_lights(scene, "scattering"))
+                or (scene.environment() is not None and self.options.env_samples > 0)):
+            # its one voxel is its shape's box: f samples across the whole medium
+            warnings.warn(
+                f"the homogeneous medium of {g.shape_id or 'a shape'!r} scatters (albedo {g.albedo:g}) and is "
+                f"one voxel, its shape's box ({g.voxel_length:.3g} across): samples_per_voxel={f:g} takes "
+                f"{f:g} samples across it, too few for its single scattering (2 gave a sphere's 19 % less light "
+                f"than volpath, 16 gave 0.5 %); set samples_per_voxel to {HOMOGENEOUS_SCATTER_F:g} or more",
+                stacklevel=3,
+            )
 
     def scattering(self, scene, grid: Grid | None = None) -> Scattering | None:
         """What single scattering in ``grid`` (default: the first volume) needs (albedo, g, where shadow
@@ -490,7 +507,7 @@ class VolumeRenderer:
         if not self.options.physical or not g.albedo or g.albedo is None:
             return None
         environment = scene.environment() is not None and self.options.env_samples > 0
-        if not scene_lights(scene, "scattering") and not environment:
+        if not self._volume_lights(g, scene_lights(scene, "scattering")) and not environment:
             return None
         if g.albedo_rgb is not None:  # else the first channel would scatter as a grey albedo, silently
             rgb = ", ".join(f"{v:.6g}" for v in g.albedo_rgb)
@@ -516,6 +533,15 @@ class VolumeRenderer:
         return MediaExit(scene, tuple(transition_table(scene, [h.medium for h in grids])), tuple(grids),
                          tuple(steps), index)
 
+    def _volume_lights(self, g: Grid, lights):
+        """The delta lights ``g``'s single scattering takes: none where its medium has ``sample_emitters``
+        false. volpath then samples only the phase function at a scattering event (``use_emitter_sampling``,
+        ``src/integrators/volpath.cpp``), which never finds a delta light: the medium scatters the
+        environment's light alone (whose phase-sampled estimate has the expectation of rcq's)."""
+        if self.options.physical and g.medium is not None and not g.medium.use_emitter_sampling():
+            return ()
+        return lights
+
     def _lights_and_view(self, scene):
         """The lights and the camera direction the options use (shading, scattering)."""
         if self.options.shading != "none":
@@ -529,7 +555,10 @@ class VolumeRenderer:
             # rendered, as the image takes it (Mitsuba's sample() is not told the sensor:
             # tests/test_review4.py's xfail), so that a gradient is the derivative of the image rendered
             if scene.sensors():
-                return lights, view_direction(scene, scene.sensors()[0])
+                first = scene.sensors()[0]
+                if self.options.order != "pre" and first.class_name() in MANY_VIEWS:
+                    return lights, (0.0, 0.0, 1.0)  # post-classified: each sample's own ray (as without sensors)
+                return lights, view_direction(scene, first)
             # a scene without sensors (the camera given to mi.render, as multi-view fits do): post-classified
             # shading takes each sample's own ray and needs no view; pre-classified has none it could know
             if self.options.order == "pre":
@@ -559,15 +588,16 @@ class VolumeRenderer:
         lights, view = self._lights_and_view(scene)
         behind = self.behind(scene, grids)
         if len(grids) == 1:
-            return [make_plan(grids[0], self.options.for_volume(self._tf_key(grids[0])), lights, view,
+            return [make_plan(grids[0], self.options.for_volume(self._tf_key(grids[0])),
+                              self._volume_lights(grids[0], lights), view,
                               scatter=self.scattering(scene), caches=self.caches, behind=behind)]
         # single scattering: each volume's samples with its own albedo and phase; shadow rays through
         # every volume (rcq.march.scatter.media_shadow_transmittance)
-        plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), lights, view,
+        plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), self._volume_lights(g, lights), view,
                            scatter=self.scattering(scene, g), caches=c, behind=behind)
                  for g, c in zip(grids, self._volume_caches, strict=True)]
         if len({p.compositor.with_color for p in plans}) > 1:  # one makes colour, another none
-            plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), lights, view,
+            plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), self._volume_lights(g, lights), view,
                                scatter=self.scattering(scene, g), caches=c, with_color=True, behind=behind)
                      for g, c in zip(grids, self._volume_caches, strict=True)]
         return plans
@@ -700,8 +730,8 @@ class VolumeRenderer:
                 # rcq.march.skip "Gradients", on the same classified values), the classified grid given
                 caches = dict(self.caches)
                 caches["classified"] = _Given(classified)
-            plan = make_plan(agrid, aopts, lights, view, scatter=self.scattering(scene), caches=caches,
-                             behind=self.behind(scene, grids))
+            plan = make_plan(agrid, aopts, self._volume_lights(grid, lights), view, scatter=self.scattering(scene),
+                             caches=caches, behind=self.behind(scene, grids))
         return plan
 
     def _classified_for_gradient(self, scene, inputs):
@@ -785,7 +815,8 @@ class VolumeRenderer:
             media = [p.grid.medium for p in plans]
             ptrs = [m.ptr for m in media]
             start = ptrs.index(sensor_medium.ptr) if sensor_medium is not None and sensor_medium.ptr in ptrs else -1
-            pieces = media_pieces(scene, media, ray.o, ray.d, ray.maxt, active, start)
+            pieces = media_pieces(scene, media, ray.o, ray.d, ray.maxt, active, start,
+                                  shapes=[p.grid.shapes for p in plans])
             C, T, steps = march_volumes(plans, ray.o, ray.d, ray.maxt, active, pieces, background=bg,
                                         jitter=jitter)
             return C, T, L_env, steps

@@ -222,6 +222,47 @@ def _check_null_bsdfs(shapes) -> None:
             "does not model; give the shape <bsdf type=\"null\"/> (a medium's boundary with no surface)")
 
 
+#: directions the orientation probe of :func:`_check_outward` comes from: the 6 axes and the 8 diagonals
+_PROBES = np.array([v for v in np.ndindex(3, 3, 3) if sum(c == 1 for c in v) in (2, 0)], np.float64) - 1.0
+
+
+def _check_outward(scene, shapes) -> None:
+    """Every medium's shape faces outwards. volpath takes a shape's ``interior`` on the side its normals
+    point away from (entering: d . n < 0, ``SurfaceInteraction::target_medium``); a shape whose normals point
+    inwards (a ``to_world`` that mirrors, whose negative determinant turns a mesh's winding and a sphere's
+    normals inside out in Mitsuba 3.9.1; ``flip_normals``; a mesh wound clockwise) has its interior medium
+    *outside* it: volpath's rays that leave it carry the medium away and come back black, and rcq's box test
+    drew the medium inside. Rays from outside the shape's bounding box towards its centre must enter it at
+    their first hit of the shape (an open surface is hit from both sides alike and passes)."""
+    dirs = _PROBES / np.linalg.norm(_PROBES, axis=1, keepdims=True)
+    for shape in shapes:
+        box = shape.bbox()
+        lo, hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
+        radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
+        origin = 0.5 * (lo + hi) - 2.0 * radius * dirs
+        ray = mi.Ray3f(mi.Point3f(*origin.T.astype(np.float32)), mi.Vector3f(*dirs.T.astype(np.float32)))
+        ptr = mi.ShapePtr(shape)
+        sign = mi.Float(0.0)  # d . n at the first hit of this shape (0: not hit)
+        live = mi.Bool(True)
+        for _ in range(8):  # other shapes in front of it (a medium nested in another) are crossed
+            si = scene.ray_intersect(ray, live)
+            ours = live & si.is_valid() & (si.shape == ptr)
+            sign = dr.select(ours, dr.sign(dr.dot(si.n, ray.d)), sign)
+            live &= si.is_valid() & ~ours
+            if not dr.any(live):
+                break
+            ray = dr.select(live, si.spawn_ray(ray.d), ray)
+        signs = np.array(sign)
+        if (signs > 0).sum() > (signs < 0).sum():
+            raise SceneError(
+                f"the medium's shape {shape.id() or shape.class_name()!r} is inside out: its normals point "
+                "inwards (a to_world that mirrors, i.e. a negative scale or determinant, turns them in in "
+                "Mitsuba; or flip_normals=true; or a mesh wound clockwise), so volpath takes its interior "
+                "medium to lie outside it (rays leaving it carry the medium away and render black); mirror the "
+                "gridvolume's to_world instead of the shape's, or give the shape flip_normals=true to turn "
+                "them out again (a mesh: reverse its faces' winding)")
+
+
 def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
     give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`)."""
@@ -240,6 +281,67 @@ def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     return np.full((1, 1, 1), sigma[0], dtype=np.float32), np.linalg.inv(to_world)
 
 
+#: Mitsuba's shapes that bound no inside: the cylinder has no caps, the disk and the rectangle are flat
+_OPEN_SHAPES = {"Cylinder": "Mitsuba's cylinder has no caps", "Disk": "a disk bounds no inside",
+                "Rectangle": "a rectangle bounds no inside"}
+
+
+def _open_edges(shape) -> int:
+    """How many edges of a mesh lie in one face only (0: closed), its vertices welded by position to 1e-6 of
+    its size (a ``cube`` repeats each corner once per face; an exporter repeats a UV seam's vertices, a
+    sphere's poles, with rounding noise such as 0.9 sin(2 pi) = -2e-16 for 0)."""
+    params = mi.traverse(shape)
+    if "vertex_positions" not in params or "faces" not in params:
+        return 0
+    verts = np.array(params["vertex_positions"], dtype=np.float64).reshape(-1, 3)
+    faces = np.array(params["faces"], dtype=np.int64).reshape(-1, 3)
+    if verts.size == 0 or faces.size == 0:
+        return 0
+    size = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))
+    cells = np.rint((verts - verts.min(axis=0)) / max(1e-6 * size, 1e-30)).astype(np.int64)
+    weld = np.unique(cells, axis=0, return_inverse=True)[1].ravel()
+    edges = np.sort(weld[np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])], axis=1)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    return int((np.unique(edges, axis=0, return_counts=True)[1] == 1).sum()) if edges.size else 0
+
+
+def _check_closed(shapes) -> None:
+    """Every medium's shape is closed. volpath's ray that enters an open shape and leaves its inside through
+    the opening keeps the medium (no surface says it left) and escapes in it, which renders black; rcq
+    marched on to the medium's box instead, another image."""
+    for shape in shapes:
+        name = shape.class_name()
+        why = _OPEN_SHAPES.get(name)
+        if why is None and shape.is_mesh():
+            n = _open_edges(shape)
+            why = f"{n} of its edges lie in one face only" if n else None
+        if why is not None:
+            raise SceneError(
+                f"the medium's shape {shape.id() or name!r} ({name}) is not closed ({why}): volpath's rays "
+                "that leave its inside through the opening carry the medium away and render black; bound the "
+                "medium by a closed shape (a cube, a sphere, a closed obj/ply mesh, e.g. a cylinder with caps)")
+
+
+def _check_instanced_media(scene, shapes) -> None:
+    """SceneError for a medium inside a ``shapegroup`` that an ``instance`` places: volpath renders it (its
+    rays meet the group's shapes through the instance), rcq's integrators read the media of the scene's own
+    shapes and would leave it out (or, the only medium, say the scene has none)."""
+    instances = [sh.id() or "(no id)" for sh in scene.shapes() if sh.class_name() == "Instance"]
+    if not instances:
+        return
+    ours = {sh.interior_medium().ptr for sh in shapes}
+    params = mi.traverse(scene)
+    for key in params.keys():
+        node = params.properties[key][2]
+        if isinstance(node, mi.Medium) and node.class_name() in MEDIA and node.ptr not in ours:
+            where = key.split(".interior_medium.")[0] if ".interior_medium." in key else key.rsplit(".", 1)[0]
+            raise SceneError(
+                f"the medium of {where!r} lies in a shapegroup, placed by the instance(s) "
+                f"{', '.join(map(repr, sorted(instances)))}: raycast reads the media of the scene's own shapes, "
+                "not instanced ones; put the medium's shape in the scene itself (its to_world the instance's "
+                "to_world times its own) instead of in a shapegroup")
+
+
 def _no_volume() -> SceneError:
     return SceneError(
         "the scene has no volume. Add a shape (e.g. a 'cube') with a 'null' BSDF "
@@ -253,9 +355,12 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
     A scene with several media is refused here (naming their shapes); the
     renderer reads them all with :func:`find_grids`."""
     shapes = volume_shapes(scene)
+    _check_instanced_media(scene, shapes)
     if not shapes:
         raise _no_volume()
     _check_null_bsdfs(shapes)
+    _check_closed(shapes)
+    _check_outward(scene, shapes)
     if len(shapes) > 1:
         raise SceneError(
             f"the scene has {len(shapes)} media ({', '.join(repr(s.id()) for s in shapes)}); this reader "
@@ -272,9 +377,12 @@ def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None 
     gridvolume only holds new values is rebound to them (:func:`_rebound`)
     instead of being placed and checked anew."""
     shapes = volume_shapes(scene)
+    _check_instanced_media(scene, shapes)
     if not shapes:
         raise _no_volume()
     _check_null_bsdfs(shapes)
+    _check_closed(shapes)
+    _check_outward(scene, shapes)
     grids: list[Grid] = []
     for shape in shapes:
         ptr = shape.interior_medium().ptr
