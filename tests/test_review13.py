@@ -358,3 +358,18 @@ def test_a_closed_mesh_with_repeated_seam_vertices_is_not_refused(tmp_path):
     rc = _render(d, {"type": "raycast", "samples_per_voxel": 4}, spp=4)
     vp = _render(d, {"type": "volpath"}, spp=256)
     assert rc.mean() < 0.95 and abs(rc.mean() - vp.mean()) < 0.01, (rc.mean(), vp.mean())
+
+
+def test_a_heterogeneous_medium_with_a_constant_sigma_t_is_told_of_homogeneous():
+    """A user writes ``heterogeneous`` with ``<float name="sigma_t" value="0.5"/>`` (or a ``constvolume``),
+    as Mitsuba lets them. Before: "the medium's 'sigma_t' must be a 'gridvolume'", with no word of the
+    medium that takes a constant. Now the refusal says to use a ``homogeneous`` medium with that sigma_t."""
+    for sigma in (0.5, {"type": "constvolume", "value": 0.5}):
+        scene = {"type": "scene", "integrator": {"type": "raycast"},
+                 "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4},
+                            "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 4], target=[0, 0, 0],
+                                                                       up=[0, 1, 0])},
+                 "cube": {"type": "cube", "bsdf": {"type": "null"},
+                          "interior": {"type": "heterogeneous", "sigma_t": sigma, "albedo": 0.0}}}
+        msg = _refusal(lambda scene=scene: mi.render(mi.load_dict(scene)))
+        assert msg.startswith("SceneError") and "must be a 'gridvolume'" in msg and "'homogeneous' medium" in msg, msg

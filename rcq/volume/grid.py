@@ -496,7 +496,9 @@ def _grid_of(shape, data_format: str) -> Grid:
         data, to_local = _homogeneous(shape, med, params)
         data = data[..., None]
     elif "sigma_t.data" not in params:
-        raise SceneError("the medium's 'sigma_t' must be a 'gridvolume'")
+        hint = (" (it is a constant: for a constant extinction use a 'homogeneous' medium with that 'sigma_t')"
+                if "sigma_t.value.value" in params else "")
+        raise SceneError(f"the medium's 'sigma_t' must be a 'gridvolume'{hint}")
     else:
         tensor = params["sigma_t.data"]
         _check_memory(tensor.shape)
