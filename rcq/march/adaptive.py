@@ -110,7 +110,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rcq.march.skip import BLOCK, _block_extrema, data_bounds
+from rcq.march.skip import BLOCK, _outside_ends, data_bounds
 from rcq.volume.grid import Grid
 
 #: the finest step: h / F_MAX
@@ -118,21 +118,49 @@ F_MAX = 64.0
 _ALPHA_CAP = 1.0 - 1e-6
 
 
-def _max_abs_diff(data: np.ndarray, axes, k: int) -> np.ndarray:
-    """Per block, the largest |forward difference| along ``axes`` over the block's stencil."""
-    d = np.asarray(data, np.float64)
-    for ax in axes:
-        d = np.diff(d, axis=ax)
-        pad = [(0, 0)] * 3
-        pad[ax] = (0, 1)
-        d = np.pad(d, pad, mode="edge")  # one more edge: conservative, and the shape of the grid again
-    _, mx = _block_extrema(np.abs(d), k)
+def _diff(d: np.ndarray, ax: int) -> np.ndarray:
+    """The forward difference along ``ax`` in float64 (exact for float32 values) with one more edge (the
+    last repeated: conservative, and the shape of the grid again), in one new array:
+    ``np.pad(np.diff(np.float64(d), axis=ax), ..., mode="edge")``'s values without its full-size
+    temporaries."""
+    L = d.shape[ax]
+    if L < 2:  # no difference to repeat: as np.pad of the empty diff, refused
+        d = np.asarray(d, np.float64)
+        return np.pad(np.diff(d, axis=ax), [(0, 1) if a == ax else (0, 0) for a in range(3)], mode="edge")
+
+    def sl(*args):
+        return (slice(None),) * ax + (slice(*args),)
+
+    out = np.empty(d.shape, np.float64)
+    np.subtract(d[sl(1, None)], d[sl(None, -1)], out=out[sl(None, -1)], dtype=np.float64)
+    out[sl(L - 1, L)] = out[sl(L - 2, L - 1)]
+    return out
+
+
+def _reduce_max(mx: np.ndarray, axes, k: int) -> np.ndarray:
+    """Along each of ``axes``, the max over each block's stencil (:func:`_block_extrema`'s max, clamped
+    borders; a max is exact, so the axes may be reduced in any order and in pieces)."""
+    for axis in axes:
+        starts = np.arange(0, mx.shape[axis], k)
+        before, after = _outside_ends(mx, axis, k)
+        mx = np.maximum(np.maximum.reduceat(mx, starts, axis=axis), np.maximum(before, after))
     return mx
+
+
+#: z-slices of the grid whose differences are made at a time (about 9 float64 copies of the slab)
+_SLAB = 32
 
 
 def derivative_bounds(grid: Grid, k: int = BLOCK):
     """``(G, H, Nc)``: per block, the bounds on |v'| and |v''| along any unit world direction, and the
-    cell faces per world unit (see the module docstring)."""
+    cell faces per world unit (see the module docstring).
+
+    The differences are taken in float64 (exact for the stored values) one slab of z-slices at a
+    time, with the two slices beyond it that its forward differences read, and reduced over x and y
+    at once; the z reduction runs on the reduced arrays (1/64 of the grid). The same maxima as the
+    whole grid's differences, bit for bit; before, each of the 9 terms made a float64 copy of the
+    whole grid, its difference, a padded copy and its magnitude (24 bytes per voxel in NumPy's arrays;
+    a 512^3 grid's first frame peaked at 5.2 GiB, 2.7 without error_target, as now; BENCHMARKS.md)."""
     key = ("deriv", k, grid.data_format)  # of the stored values: rounding moves differences
     if key not in grid.block_bounds:
         data = grid.stored_data()
@@ -140,11 +168,28 @@ def derivative_bounds(grid: Grid, k: int = BLOCK):
         # voxels per world unit along the grid's axis i: |row i of to_local| * res_i
         r = np.linalg.norm(M, axis=1) * np.array(grid.resolution, np.float64)
         ax = {0: 2, 1: 1, 2: 0}  # grid axis x, y, z -> array axis of (Z, Y, X)
-        G = sum(r[i] * _max_abs_diff(data, (ax[i],), k) for i in range(3))
-        H = sum(2.0 * r[i] * r[j] * _max_abs_diff(data, (ax[i], ax[j]), k)
-                for i in range(3) for j in range(i + 1, 3))
+        terms = [(i,) for i in range(3)] + [(i, j) for i in range(3) for j in range(i, 3)]
+        parts = {t: [] for t in terms}
+        L = data.shape[0]
+        for z0 in range(0, L, _SLAB):
+            z1 = min(L, z0 + _SLAB)
+            lo = max(0, min(z0, L - 3))  # a slab of at least 3 slices (or the grid) for the edge repeats
+            slab = data[lo:min(L, z1 + 2)]  # z1, z1 + 1: what the forward differences of z1 - 1 read
+            keep = slice(z0 - lo, z1 - lo)
+            for i in range(3):
+                d = _diff(slab, ax[i])
+                for j in range(i, 3):
+                    e = _diff(d, ax[j])[keep]
+                    parts[(i, j)].append(_reduce_max(np.abs(e, out=e), (2, 1), k))
+                    del e
+                e = d[keep]
+                parts[(i,)].append(_reduce_max(np.abs(e, out=e), (2, 1), k))
+                del d, e
+        m = {t: _reduce_max(np.concatenate(parts[t], axis=0), (0,), k) for t in terms}
+        G = sum(r[i] * m[(i,)] for i in range(3))
+        H = sum(2.0 * r[i] * r[j] * m[(i, j)] for i in range(3) for j in range(i + 1, 3))
         # across a face normal to axis i only the derivative along i jumps, by a second difference
-        F = sum(r[i] ** 2 * _max_abs_diff(data, (ax[i], ax[i]), k) for i in range(3))
+        F = sum(r[i] ** 2 * m[(i, i)] for i in range(3))
         grid.block_bounds[key] = (G, H, F, float(r.sum()))
     return grid.block_bounds[key]
 

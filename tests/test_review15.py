@@ -1,0 +1,81 @@
+r"""A user's review with big and awkward sizes: 256^3 to 512^3 scans at 1024^2, many samples, every option
+that costs memory or time. Each test's docstring says what the user did, what happened before and what
+happens now, with the numbers measured at the big size (2-core Xeon, 24 GiB, llvm_ad_rgb, shared with other
+work: times are ratios within one run)."""
+
+from __future__ import annotations
+
+import tracemalloc
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from rcq.march import adaptive
+from rcq.march.skip import _block_extrema
+
+
+def _old_derivative_bounds(data, to_local, resolution, k=8):
+    """derivative_bounds as it was (each term from a float64 copy of the whole grid): the reference."""
+    def max_abs_diff(axes):
+        d = np.asarray(data, np.float64)
+        for ax in axes:
+            d = np.diff(d, axis=ax)
+            pad = [(0, 0)] * 3
+            pad[ax] = (0, 1)
+            d = np.pad(d, pad, mode="edge")
+        return _block_extrema(np.abs(d), k)[1]
+
+    M = np.asarray(to_local, np.float64)[:3, :3]
+    r = np.linalg.norm(M, axis=1) * np.array(resolution, np.float64)
+    ax = {0: 2, 1: 1, 2: 0}
+    G = sum(r[i] * max_abs_diff((ax[i],)) for i in range(3))
+    H = sum(2.0 * r[i] * r[j] * max_abs_diff((ax[i], ax[j])) for i in range(3) for j in range(i + 1, 3))
+    F = sum(r[i] ** 2 * max_abs_diff((ax[i], ax[i])) for i in range(3))
+    return G, H, F, float(r.sum())
+
+
+def _grid(data, to_local=None):
+    """What derivative_bounds reads of a Grid."""
+    shape = data.shape
+    return SimpleNamespace(block_bounds={}, data_format="float32", stored_data=lambda: data,
+                           to_local=np.eye(4) if to_local is None else to_local,
+                           resolution=(shape[2], shape[1], shape[0]))
+
+
+@pytest.mark.parametrize("shape", [(2, 2, 2), (3, 5, 4), (9, 17, 12), (33, 10, 8), (65, 17, 9), (70, 24, 41)])
+def test_error_targets_derivative_bounds_are_the_whole_grids_bit_for_bit(rng, shape):
+    """The slab-by-slab derivative bounds (see the test below) are those of the whole grid's differences,
+    bit for bit, on grids whose z extent is below, at and beyond a slab and a block (``L % 8 == 1``
+    included: a last block of one slice) and an anisotropic ``to_local``."""
+    data = rng.normal(size=shape).astype(np.float32)
+    to_local = np.diag([0.5, 1.3, 2.0, 1.0])
+    got = adaptive.derivative_bounds(_grid(data, to_local))
+    want = _old_derivative_bounds(data, to_local, (shape[2], shape[1], shape[0]))
+    for g, w in zip(got[:3], want[:3], strict=True):
+        assert g.shape == w.shape and g.dtype == w.dtype
+        assert np.array_equal(g, w)
+    assert got[3] == want[3]
+
+
+def test_error_targets_derivative_bounds_take_a_slab_of_the_grid_at_a_time(rng):
+    """A user renders a 512^3 scan with ``error_target=0.001``. Before, the first frame (64^2, 1 spp) took
+    49 s, about 45 of them in ``derivative_bounds`` (the blocks' bounds on the data's first and second
+    differences, cProfile), and peaked at 5.19 GiB resident for a 0.5 GiB grid (the same frame without
+    error_target: 2.67 GiB):
+    each of the 9 terms made a float64 copy of the whole grid, its difference, a padded copy and its
+    magnitude, then the min and max of every block though only the max is used (24 bytes per voxel in
+    NumPy's arrays at the peak, whatever the size). Now the differences are made one slab of z-slices at
+    a time and reduced over x and y at once (the z reduction runs on arrays of 1/64 of the grid): the same
+    bounds bit for bit (test above); at 512^3 the first frame takes 36 s and peaks at 2.67 GiB, what the
+    frame without error_target peaks at (BENCHMARKS.md, "error_target's set-up on a 512^3 grid"). 128^3:
+    NumPy's peak is asserted below 12 bytes per voxel (6.3 measured; 24.1 before)."""
+    n = 128
+    data = rng.random((n, n, n), dtype=np.float32)
+    tracemalloc.start()
+    try:
+        adaptive.derivative_bounds(_grid(data))
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak / n**3 < 12.0, f"{peak / n**3:.1f} bytes per voxel"
