@@ -8,11 +8,13 @@ from __future__ import annotations
 import tracemalloc
 from types import SimpleNamespace
 
+import mitsuba as mi
 import numpy as np
 import pytest
 
 from rcq.march import adaptive
 from rcq.march.skip import _block_extrema
+from tests.conftest import grid_scene
 
 
 def _old_derivative_bounds(data, to_local, resolution, k=8):
@@ -39,6 +41,7 @@ def _grid(data, to_local=None):
     """What derivative_bounds reads of a Grid."""
     shape = data.shape
     return SimpleNamespace(block_bounds={}, data_format="float32", stored_data=lambda: data,
+                           stored_slab=lambda lo, hi: data[lo:hi],
                            to_local=np.eye(4) if to_local is None else to_local,
                            resolution=(shape[2], shape[1], shape[0]))
 
@@ -79,3 +82,29 @@ def test_error_targets_derivative_bounds_take_a_slab_of_the_grid_at_a_time(rng):
     finally:
         tracemalloc.stop()
     assert peak / n**3 < 12.0, f"{peak / n**3:.1f} bytes per voxel"
+
+
+@pytest.mark.parametrize("fmt", ["float16", "uint8"])
+def test_error_target_on_a_float16_or_uint8_grid_keeps_no_float64_copy(rng, fmt):
+    """A user stores a 256^3 scan as ``data_format="uint8"`` (a quarter of float32's memory, README "Speed")
+    and renders it with ``error_target=0.001``. Before, the resident set after the frame was 0.50 GiB
+    against 0.40 GiB without error_target (0.1 GiB = 8 bytes per voxel: 1 GiB at 512^3, for a uint8
+    grid whose device copy is 138 MiB): the derivative bounds read ``Grid.stored_data()``, the whole
+    grid's stored values in float64, which the grid then kept for the session. Now the bounds decode
+    one slab at a time (``Grid.stored_slab``): the grid holds no float64 copy after the frame, and the
+    bounds are those of ``stored_data()``'s values, bit for bit."""
+    z, y, x = np.mgrid[0:20, 0:12, 0:10] / 10.0
+    data = (np.exp(-((x - .5) ** 2 + (y - .6) ** 2 + (z - 1.0) ** 2) / 0.2)
+            + 0.05 * rng.random((20, 12, 10))).astype(np.float32)
+    integ = {"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 1 1 1 1 0.8", "data_format": fmt,
+             "error_target": 1e-3}
+    scene = mi.load_dict(grid_scene(data, integrator=integ, env=[1, 1, 1]))
+    mi.render(scene, spp=1)
+    grid = scene.integrator().renderer.grid(scene)
+    assert grid.data_format == fmt
+    assert ("deriv", 8, fmt) in grid.block_bounds  # the pass ran
+    assert not grid._stored, "a float64 copy of the whole grid is kept"
+    got = grid.block_bounds[("deriv", 8, fmt)]
+    want = _old_derivative_bounds(grid.stored_data(), grid.to_local, grid.resolution)
+    for g, w in zip(got[:3], want[:3], strict=True):
+        assert np.array_equal(g, w)

@@ -163,18 +163,19 @@ def derivative_bounds(grid: Grid, k: int = BLOCK):
     a 512^3 grid's first frame peaked at 5.2 GiB, 2.7 without error_target, as now; BENCHMARKS.md)."""
     key = ("deriv", k, grid.data_format)  # of the stored values: rounding moves differences
     if key not in grid.block_bounds:
-        data = grid.stored_data()
         M = np.asarray(grid.to_local, np.float64)[:3, :3]
         # voxels per world unit along the grid's axis i: |row i of to_local| * res_i
         r = np.linalg.norm(M, axis=1) * np.array(grid.resolution, np.float64)
         ax = {0: 2, 1: 1, 2: 0}  # grid axis x, y, z -> array axis of (Z, Y, X)
         terms = [(i,) for i in range(3)] + [(i, j) for i in range(3) for j in range(i, 3)]
         parts = {t: [] for t in terms}
-        L = data.shape[0]
+        L = int(grid.resolution[2])
         for z0 in range(0, L, _SLAB):
             z1 = min(L, z0 + _SLAB)
             lo = max(0, min(z0, L - 3))  # a slab of at least 3 slices (or the grid) for the edge repeats
-            slab = data[lo:min(L, z1 + 2)]  # z1, z1 + 1: what the forward differences of z1 - 1 read
+            # z1, z1 + 1: what the forward differences of z1 - 1 read; float16 and uint8 decoded per slab (the
+            # whole grid's float64 copy, 8 bytes per voxel, was made and kept for this pass before)
+            slab = grid.stored_slab(lo, min(L, z1 + 2))
             keep = slice(z0 - lo, z1 - lo)
             for i in range(3):
                 d = _diff(slab, ax[i])

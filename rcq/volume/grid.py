@@ -134,6 +134,16 @@ class Grid:
             self._stored[self.data_format] = self.lookup.stored(self.data)
         return self._stored[self.data_format]
 
+    def stored_slab(self, lo: int, hi: int) -> np.ndarray:
+        """``stored_data()[lo:hi]`` (z-slices ``lo`` to ``hi``), made from those slices alone where the
+        whole grid's float64 copy is not made yet (the float16 / uint8 encoding is voxel by voxel), so that
+        a pass over the grid in slabs neither makes nor keeps it (8 bytes per voxel)."""
+        if self.lookup is None or self.data_format == "float32":
+            return self.data[lo:hi]
+        if self.data_format in self._stored:
+            return self._stored[self.data_format][lo:hi]
+        return self.lookup.stored(self.data[lo:hi])
+
 
 def _check_memory(shape) -> None:
     """Refuse a grid whose copies (rcq's array, lookup, a pre-classified grid)
