@@ -108,3 +108,30 @@ def test_error_target_on_a_float16_or_uint8_grid_keeps_no_float64_copy(rng, fmt)
     want = _old_derivative_bounds(grid.stored_data(), grid.to_local, grid.resolution)
     for g, w in zip(got[:3], want[:3], strict=True):
         assert np.array_equal(g, w)
+
+
+def test_a_render_is_refused_for_its_pixels_and_mitsubas_lane_limit_not_per_sample(monkeypatch):
+    """A user renders the demo at 2048^2 with 48 spp (``rcq render demo -D res=2048 --spp 48``). Before, it
+    was refused: "2048x2048 pixels x 48 samples = 2.01e+08 samples at once need about 24 GiB, 22.9 GiB are
+    available" (128 bytes taken per sample), yet ``mi.render`` renders it in 57 s with a peak of 0.29 GiB
+    (0.17 GiB at 256^2, 1 spp): the march is one symbolic kernel and the film's adds are in it, so a sample
+    holds no memory (1024^2 at 16 spp peaks where 256^2 at 1 spp does, 0.17 GiB, for the demo, iso,
+    absorb, scatter, ``pre`` with Phong, preintegrated, fixed point back to front). What grows is the
+    pixels: 104 bytes each through ``rcq render`` (1.97 GiB at 4096^2 against 0.26 at 512^2). Now the
+    memory check counts 128 bytes per pixel, and the samples are bounded by the 2^32 lanes Mitsuba traces
+    in one pass. Here with 4 GiB available: 2048^2 x 48 spp passes (was refused), 8192^2 (8.6 GB of
+    pixels) and 2048^2 x 1024 spp (2^32 lanes) are refused, each saying what to lower."""
+    import rcq.scenes
+    from rcq.errors import OptionError
+    from rcq.io import volfile
+    from rcq.io.scene import check_scene
+
+    monkeypatch.setattr(volfile, "available_memory", lambda: 4 * 2**30)
+    demo = rcq.scenes.path("demo.xml")
+    check_scene(mi.load_file(demo, res="2048"), spp=48)
+    with pytest.raises(OptionError, match=r"8192x8192 pixels need about 8 GiB, 4 GiB are available: lower the "
+                                          r"image size"):
+        check_scene(mi.load_file(demo, res="8192"), spp=1)
+    with pytest.raises(OptionError, match=r"2048x2048 pixels x 1024 samples = 4.29e\+09 samples at once: "
+                                          r"mi.render traces at most 2\^32"):
+        check_scene(mi.load_file(demo, res="2048"), spp=1024)

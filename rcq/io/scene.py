@@ -15,8 +15,12 @@ import numpy as np
 
 from rcq.errors import OptionError, SceneError
 
-#: A rough lower bound of the memory one sample (one lane of mi.render's wavefront) takes.
-LANE_BYTES = 128
+#: What one pixel of a render takes, the film, the developed image and rcq render's EXR and PNG writes
+#: (measured: 104 bytes, rcq render demo at 4096^2 against 512^2). A sample (a lane of mi.render's wavefront)
+#: takes none that lasts: the march runs in one symbolic kernel, the film's adds in it (1024^2 at 16 spp
+#: peaks where 1 spp does, in every order, fixed point, scattering and volpath), so the samples are bounded
+#: by the 2^32 lanes Mitsuba traces in one pass, not by memory.
+PIXEL_BYTES = 128
 
 #: Called after every :func:`render` with no arguments (a progress bar's step, see rcq.analysis.progress).
 RENDER_HOOKS: list = []
@@ -247,16 +251,21 @@ def check_scene(scene, spp=None, sensor: int = 0) -> None:
     if n == 0:
         raise OptionError("the scene's sample count is 0 (its sampler's sample_count, e.g. -D spp=0): "
                           "it must be a positive integer (set --spp N or -D spp=N)")
-    # mi.render traces every sample of the image at once: refuse what cannot fit rather than be killed.
+    # mi.render traces every sample of the image in one wavefront of at most 2^32 lanes (Mitsuba refuses more),
+    # and the image's pixels must fit in memory: refuse what cannot be rendered rather than be killed.
     from rcq.io.volfile import available_memory
 
-    lanes = int(size[0]) * int(size[1]) * n
+    pixels = int(size[0]) * int(size[1])
+    lanes = pixels * n
     memory = available_memory()
-    need = lanes * LANE_BYTES
-    if lanes >= 2**32 or (memory is not None and need > memory):
-        raise OptionError(f"{size[0]}x{size[1]} pixels x {n} samples = {lanes:.3g} samples at once need about "
-                          f"{need / 2**30:.3g} GiB" + (f", {memory / 2**30:.3g} GiB are available" if memory else "")
-                          + ": lower the image size or the sample count")
+    need = pixels * PIXEL_BYTES
+    if lanes >= 2**32:
+        raise OptionError(f"{size[0]}x{size[1]} pixels x {n} samples = {lanes:.3g} samples at once: mi.render "
+                          f"traces at most 2^32 = 4.29e+09 in one pass: lower the image size or the sample count "
+                          f"(or render several passes with other seeds and average them)")
+    if memory is not None and need > memory:
+        raise OptionError(f"{size[0]}x{size[1]} pixels need about {need / 2**30:.3g} GiB, {memory / 2**30:.3g} GiB "
+                          f"are available: lower the image size")
 
 
 def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
