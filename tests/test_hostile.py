@@ -76,7 +76,7 @@ def test_absurd_grid_is_refused_before_allocating(tmp_path):
     # header alone, with the estimate, before any byte of it is read.
     path = tmp_path / "huge.vol"
     path.write_bytes(HEADER.pack(b"VOL", 3, 1, 4096, 4096, 4096, 1, 0, 0, 0, 1, 1, 1))
-    with pytest.raises(SceneError, match=r"4096x4096x4096x1 grid needs about 1792\.0 GiB.*refusing before allocating"):
+    with pytest.raises(SceneError, match=r"4096x4096x4096x1 grid needs about 1024\.0 GiB.*refusing before allocating"):
         check_vol(str(path), memory=24 * 2**30)
 
 

@@ -5,6 +5,7 @@ work: times are ratios within one run)."""
 
 from __future__ import annotations
 
+import re
 import tracemalloc
 from types import SimpleNamespace
 
@@ -12,6 +13,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from rcq import cli
 from rcq.march import adaptive
 from rcq.march.skip import _block_extrema
 from tests.conftest import grid_scene
@@ -135,3 +137,42 @@ def test_a_render_is_refused_for_its_pixels_and_mitsubas_lane_limit_not_per_samp
     with pytest.raises(OptionError, match=r"2048x2048 pixels x 1024 samples = 4.29e\+09 samples at once: "
                                           r"mi.render traces at most 2\^32"):
         check_scene(mi.load_file(demo, res="2048"), spp=1024)
+
+
+def test_the_grid_memory_check_counts_what_order_post_adds_and_refuses_pre_by_name(tmp_path, monkeypatch):
+    """A user with a 1024^3 scan (4 GiB in float32) on a 24 GiB machine renders it in the default
+    ``order="post"``. Before, every grid was checked at 24 bytes per voxel for what rcq adds (its copy, the
+    lookup and a pre-classified RGBA grid, whatever the order) and at 28 from a ``.vol`` header with
+    Mitsuba's copy: 24 GiB for 1024^3, refused, though post adds 6.5 to 7.4 bytes per voxel from 384^3 to
+    512^3 (benchmarks/memory.py: 0.68 and 1.15 GiB added; 9.2 to 10.2 in all at 512^3); ``order="pre"``
+    adds 34 to 38 per voxel (1.99 and 4.11 GiB), more than the 24 checked, so a grid that passed could
+    still exhaust the memory while classifying. Now the grid is checked at 12 bytes per voxel (16 from a
+    header), and ``order="pre"`` at 32 more per padded voxel just before it classifies, refused with an
+    OptionError naming ``order='post'``. Here: a 16^3 grid given 100 KB renders in post (49 KB checked;
+    before, 98 KB, and 115 KB from the header), and pre (340 KB) is refused before classifying."""
+    from rcq.errors import OptionError, SceneError
+    from rcq.io import volfile
+    from rcq.io.scene import render
+
+    data = np.linspace(0, 1, 16**3, dtype=np.float32).reshape(16, 16, 16)
+    vol = tmp_path / "g.vol"
+    volfile.write_vol(str(vol), data)
+    volfile.check_vol(str(vol), memory=100_000)  # 16 bytes per voxel: 65.5 KB
+    with pytest.raises(SceneError, match="16 bytes per voxel"):
+        volfile.check_vol(str(vol), memory=60_000)
+    monkeypatch.setattr(volfile, "available_memory", lambda: 100_000)
+    integ = {"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 1 1 1 1 0.8"}
+    img = render(mi.load_dict(grid_scene(data, integrator=integ, env=[1, 1, 1])), spp=1)
+    assert np.isfinite(img).all()
+    scene = mi.load_dict(grid_scene(data, integrator={**integ, "order": "pre"}, env=[1, 1, 1]))
+    with pytest.raises(Exception) as info:  # from inside mi.render: Dr.Jit's RuntimeError around it
+        render(scene, spp=1)
+    chain, exc = [], info.value
+    while exc is not None:
+        chain.append(exc)
+        exc = exc.__cause__ or exc.__context__
+    ours = [e for e in chain if isinstance(e, OptionError)]
+    assert ours, chain
+    assert re.match(r"order='pre' classifies the 16x16x16 grid into an RGBA grid, about .* GiB more \(32 bytes "
+                    r"per voxel\), but .* GiB are available: use order='post'", str(ours[0]))
+    assert cli._friendly(info.value).startswith("order='pre' classifies")  # rcq's one line

@@ -35,7 +35,9 @@ def write_vol(path: str, data: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
-BYTES_PER_VOXEL = 4 * 3 + 16  # Mitsuba's grid, rcq's copy and texture (float32), a pre-classified RGBA grid
+# Mitsuba's float32 grid and what rcq adds in order post (rcq.volume.grid.GRID_BYTES; order="pre"'s RGBA grid
+# is checked when it is made): the least any render needs
+BYTES_PER_VOXEL = 4 + 12
 
 
 def available_memory() -> int | None:
@@ -79,8 +81,8 @@ def check_vol(path: str, memory: int | None = None) -> tuple[int, int, int, int]
     if memory is not None and need > memory:
         raise SceneError(
             f"volume file {path!r}: a {x}x{y}x{z}x{c} grid needs about {need / 2**30:.1f} GiB "
-            f"({BYTES_PER_VOXEL} bytes per voxel: Mitsuba's copy, rcq's copy and texture, a pre-classified "
-            f"grid) but {memory / 2**30:.1f} GiB are available; refusing before allocating"
+            f"({BYTES_PER_VOXEL} bytes per voxel: Mitsuba's copy, rcq's copy and lookup) but "
+            f"{memory / 2**30:.1f} GiB are available; refusing before allocating"
         )
     expected = HEADER.size + 4 * voxels * c
     if size != expected:

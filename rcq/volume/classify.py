@@ -24,7 +24,7 @@ import numpy as np
 from rcq.optics.shade import blinn_phong, blinn_phong_ref, gradient_norm, view_vector
 from rcq.options import RaycastOptions
 from rcq.volume.gradient import gradient, gradient_ref
-from rcq.volume.grid import Grid
+from rcq.volume.grid import Grid, check_pre_memory
 from rcq.volume.lookup import PAD, ChannelLookup
 
 
@@ -191,7 +191,8 @@ def voxel_values(grid: Grid, opts: RaycastOptions, pad: int = 0):
 
 def classified_lookup(grid: Grid, opts: RaycastOptions, lights, view) -> ChannelLookup:
     """The pre-classified grid as a 4-channel lookup, 16 bytes per voxel, padded
-    like the data grid (:mod:`rcq.volume.lookup`)."""
+    like the data grid (:mod:`rcq.volume.lookup`); refused before classifying where it cannot fit."""
+    check_pre_memory(grid.resolution)
     flat = classify_voxels(grid, opts, lights, view, pad=PAD)
     dr.eval(flat)
     return ChannelLookup(flat, grid.resolution, 4, wrap=grid.wrap, filter=grid.filter)

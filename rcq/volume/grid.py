@@ -145,20 +145,46 @@ class Grid:
         return self.lookup.stored(self.data[lo:hi])
 
 
+#: What rcq adds per voxel of a grid in ``order`` post (and preintegrated): its float32 host copy, the padded
+#: device copy in bricks and the block bounds (measured at 384^3 and 512^3, float32 to uint8: 6.5 to 7.4 bytes
+#: per voxel more from one to the other, 9.2 to 10.2 in all at 512^3 with the first frame; benchmarks/memory.py)
+GRID_BYTES = 12
+#: What ``order="pre"`` adds to that per padded voxel: the RGBA grid (16 bytes) and its classification's
+#: temporaries (measured 22.8 to 27.5 bytes per voxel more than post from 384^3 to 512^3)
+PRE_BYTES = 32
+
+
 def _check_memory(shape) -> None:
-    """Refuse a grid whose copies (rcq's array, lookup, a pre-classified grid)
-    would not fit in the available memory, before making them."""
+    """Refuse a grid whose copies (rcq's array and lookup; ``order="pre"``'s RGBA grid is checked when it
+    is made, :func:`check_pre_memory`) would not fit in the available memory, before making them."""
     from rcq.io.volfile import available_memory
 
     voxels = int(np.prod(shape[:3]))
-    need = voxels * (4 * 2 + 16)
+    need = voxels * GRID_BYTES
     avail = available_memory()
     if avail is not None and need > avail:
         z, y, x = shape[:3]
         raise SceneError(
-            f"a {x}x{y}x{z} grid needs about {need / 2**30:.1f} GiB more (rcq's copy, lookup and a "
-            f"pre-classified grid) but {avail / 2**30:.1f} GiB are available; refusing before allocating"
+            f"a {x}x{y}x{z} grid needs about {need / 2**30:.1f} GiB more (rcq's copy and lookup, {GRID_BYTES} "
+            f"bytes per voxel) but {avail / 2**30:.1f} GiB are available; refusing before allocating"
         )
+
+
+def check_pre_memory(resolution) -> None:
+    """Refuse ``order="pre"`` on a grid whose RGBA grid (and its classification) would not fit in the
+    available memory, before classifying, naming the order to change."""
+    from rcq.errors import OptionError
+    from rcq.io.volfile import available_memory
+
+    x, y, z = (int(n) for n in resolution)
+    need = (x + 6) * (y + 6) * (z + 6) * PRE_BYTES  # padded as the data (rcq.volume.lookup.PAD)
+    avail = available_memory()
+    if avail is not None and need > avail:
+        raise OptionError(
+            f"order='pre' classifies the {x}x{y}x{z} grid into an RGBA grid, about {need / 2**30:.1f} GiB more "
+            f"({PRE_BYTES} bytes per voxel), but {avail / 2**30:.1f} GiB are available: use order='post' (the "
+            f"same TF, applied after interpolation) or a smaller grid; refusing before allocating")
+
 
 
 MEDIA = ("HeterogeneousMedium", "HomogeneousMedium")
