@@ -176,3 +176,34 @@ def test_the_grid_memory_check_counts_what_order_post_adds_and_refuses_pre_by_na
     assert re.match(r"order='pre' classifies the 16x16x16 grid into an RGBA grid, about .* GiB more \(32 bytes "
                     r"per voxel\), but .* GiB are available: use order='post'", str(ours[0]))
     assert cli._friendly(info.value).startswith("order='pre' classifies")  # rcq's one line
+
+
+def test_the_exact_reference_integrates_a_chunk_of_rays_at_a_time(rng, monkeypatch):
+    """A user runs ``rcq compare`` on their own 256^3 absorption grid (the absorb scene's XML pointing at
+    it); the exact float64 reference (``rcq_exact``) of a 48^2 image at 4 spp peaked at 1.83 GiB resident
+    and took 10.3 s (raycast: 0.47 GiB): ``optical_depth_exact`` made every ray's X + Y + Z + 2 plane
+    crossings at once, float64 arrays of rays x 770 points (and three coordinates each in the trilinear
+    lookup), so the memory grew with the pixels times the resolution (a 256^2 image on a 512^3 grid: tens
+    of GiB). Now the rays are integrated in chunks of 2^18 points: 0.59 GiB and 5.4 s, the same EXR byte
+    for byte. Here: 16000 rays on a 40^3 grid, NumPy's peak (tracemalloc) under 64 MB (49.5 MB at 6000
+    rays, where it was 136 MB, in proportion to the rays), and each ray's depth the same bit for bit as
+    all rays at once."""
+    from rcq.march import exact
+    from rcq.volume.grid import find_grid
+
+    data = rng.random((40, 40, 40)).astype(np.float32)
+    grid = find_grid(mi.load_dict(grid_scene(data)))
+    n = 16000
+    o = np.tile([0.1, -0.2, 4.0], (n, 1)) + rng.uniform(-0.3, 0.3, (n, 3))
+    d = np.tile([0.0, 0.0, -1.0], (n, 1)) + rng.uniform(-0.3, 0.3, (n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    tracemalloc.start()
+    try:
+        tau = exact.optical_depth_exact(grid, o, d)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert (tau > 0).mean() > 0.5  # most rays cross the grid
+    assert peak < 64e6, f"{peak / 1e6:.0f} MB"
+    monkeypatch.setattr(exact, "_CHUNK_POINTS", 1 << 40)  # all rays at once, as before
+    assert np.array_equal(tau, exact.optical_depth_exact(grid, o, d))

@@ -69,8 +69,30 @@ def optical_depth_exact_between(grid: Grid, o: np.ndarray, d: np.ndarray, t0: np
     return _integrate(grid, a, b, t0, np.where(ok, t1, 0.0))
 
 
+#: rays x crossings integrated at a time: each ray's breaks (X + Y + Z + 2 of them) make float64 arrays of
+#: that many points (and three coordinates each) in the trilinear lookup, so all rays at once took memory
+#: in proportion to rays x resolution (a 48^2 image of 4 spp on a 256^3 grid peaked at 1.8 GiB)
+_CHUNK_POINTS = 1 << 18
+
+
 def _integrate(grid: Grid, a, b, t0, t1) -> np.ndarray:
-    """The sum of Gauss-Legendre pairs between the centre-plane crossings (module docstring)."""
+    """The sum of Gauss-Legendre pairs between the centre-plane crossings (module docstring), a chunk of
+    rays at a time (:data:`_CHUNK_POINTS`; each ray's sum is its own, so the chunks change no bit)."""
+    data = grid.data.astype(np.float64)
+    per_ray = 2 + int(sum(grid.resolution))
+    step = max(1, _CHUNK_POINTS // per_ray)
+    n = a.shape[0]
+    if n <= step:
+        return grid.scale * _integrate_rays(grid, data, a, b, t0, t1)
+    tau = np.empty(n)
+    for s in range(0, n, step):
+        e = s + step
+        tau[s:e] = _integrate_rays(grid, data, a[s:e], b[s:e], t0[s:e], t1[s:e])
+    return grid.scale * tau
+
+
+def _integrate_rays(grid: Grid, data, a, b, t0, t1) -> np.ndarray:
+    """:func:`_integrate` of these rays, without the scale."""
     breaks = [t0[:, None], t1[:, None]]
     for k, n in enumerate(grid.resolution):
         centres = (np.arange(n) + 0.5) / n
@@ -82,13 +104,12 @@ def _integrate(grid: Grid, a, b, t0, t1) -> np.ndarray:
     length = np.diff(t, axis=1)
     mid = 0.5 * (t[:, 1:] + t[:, :-1])
     tau = np.zeros(a.shape[0])
-    data = grid.data.astype(np.float64)
     for sign in (-1.0, 1.0):
         tg = mid + sign * _G * 0.5 * length
         p = a[:, None, :] + tg[..., None] * b[:, None, :]
         sigma = np.maximum(trilinear_ref(data, p), 0.0)
         tau += np.sum(0.5 * length * sigma, axis=1)
-    return grid.scale * tau
+    return tau
 
 
 def optical_depth_brute(grid: Grid, o, d, steps: int = 20000, maxt=np.inf) -> np.ndarray:
