@@ -207,3 +207,23 @@ def test_the_exact_reference_integrates_a_chunk_of_rays_at_a_time(rng, monkeypat
     assert peak < 64e6, f"{peak / 1e6:.0f} MB"
     monkeypatch.setattr(exact, "_CHUNK_POINTS", 1 << 40)  # all rays at once, as before
     assert np.array_equal(tau, exact.optical_depth_exact(grid, o, d))
+
+
+def test_a_turntable_says_each_frame_as_it_is_done(tmp_path, capsys):
+    """A user renders a turntable of a 256^3 scan, ``rcq render scan.npy -o turn.mp4 --orbit 72 --res 1024
+    --spp 16``; one such frame takes 57 to 75 s here, so the command ran over an hour. Before, it said
+    nothing until the movie was written: ``render_orbit`` takes a ``progress`` callback that the command
+    line never passed (``-q``, "no per-step lines", had nothing to turn off). Now each frame is a line on
+    stdout as it is done (``frame k/n: azimuth ... in ... s``, as sweep's), and ``-q`` turns them off."""
+    from rcq import cli
+
+    z, y, x = np.mgrid[0:12, 0:12, 0:12] / 11.0
+    scan = tmp_path / "blob.npy"
+    np.save(scan, np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.1).astype(np.float32))
+    args = ["render", str(scan), "-o", str(tmp_path / "turn.gif"), "--orbit", "3", "--res", "16", "--spp", "1"]
+    assert cli.main(args) == 0
+    out = capsys.readouterr().out
+    assert [line.split(":")[0] for line in out.splitlines() if line.startswith("frame ")] == \
+        ["frame 1/3", "frame 2/3", "frame 3/3"], out
+    assert cli.main([*args, "-q"]) == 0
+    assert "frame 1/3" not in capsys.readouterr().out
