@@ -180,6 +180,9 @@ def check_pre_memory(resolution) -> None:
     need = (x + 6) * (y + 6) * (z + 6) * PRE_BYTES  # padded as the data (rcq.volume.lookup.PAD)
     avail = available_memory()
     if avail is not None and need > avail:
+        dr.flush_malloc_cache()  # a previous RGBA grid, freed, may wait in Dr.Jit's cache for reuse
+        avail = available_memory()
+    if avail is not None and need > avail:
         raise OptionError(
             f"order='pre' classifies the {x}x{y}x{z} grid into an RGBA grid, about {need / 2**30:.1f} GiB more "
             f"({PRE_BYTES} bytes per voxel), but {avail / 2**30:.1f} GiB are available: use order='post' (the "
