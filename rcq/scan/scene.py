@@ -72,6 +72,11 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
     origin, target, up = camera(scan.corners(), s.azimuth, s.elevation, s.fov, s.distance)
     to_world = scan.to_world
     cube = to_world @ CUBE_TO_UNIT
+    if np.linalg.det(cube[:3, :3]) < 0:
+        # a mirroring affine (a scan stored left-handed, e.g. ITK's LPS kept): the same box through a cube
+        # flipped along x first (Mitsuba's cube [-1, 1]^3 is symmetric), so that the shape's normals point
+        # out, as volpath needs of a medium's shape; the grid keeps the scan's own to_world
+        cube = cube @ np.diag([-1.0, 1.0, 1.0, 1.0])
     if isinstance(tf, transfer.LinearTF):
         tf_xml = (f'<string name="tf" value="linear"/>\n        <string name="tf_points" value="'
                   f'{tf_points(tf)}"/>')
