@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rcq.errors import OptionError
+from rcq.io import scene as _scene_io
 from rcq.optics import transfer
 from rcq.optics.composite import COMPOSITINGS, ROUNDINGS
 from rcq.optics.shade import Phong
@@ -179,6 +180,7 @@ OPTIONS: tuple[Option, ...] = (
 )
 
 BY_NAME = {o.name: o for o in OPTIONS}
+_scene_io.RAYCAST_OPTIONS = frozenset(BY_NAME)  # for the scene loader's "a raycast option, not a default" hint
 _TF_PARAMS = {
     "linear": ("tf_points",),
     "window": ("tf_lo", "tf_hi", "tf_color", "tf_alpha", "tf_outside_color"),

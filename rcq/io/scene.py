@@ -107,6 +107,11 @@ def scene_defaults(path: str) -> dict:
     return {d.get("name"): d.get("value") for d in _root(path).iter("default")}
 
 
+#: the raycast options' XML names, for :func:`check_defines`' hint (filled in by :mod:`rcq.options`, a layer
+#: above this one, when it is imported)
+RAYCAST_OPTIONS: frozenset = frozenset()
+
+
 def check_defines(path: str, defines: dict) -> None:
     """Refuse ``-D`` names the scene neither declares as a ``<default>`` nor uses as ``$name``
     (Mitsuba's "Found unused parameters"), listing the scene's defaults."""
@@ -120,10 +125,8 @@ def check_defines(path: str, defines: dict) -> None:
             used |= set(re.findall(r"\$(\w+)", fh.read()))
     unknown = [k for k in defines if k not in declared and k not in used]
     if unknown:
-        from rcq.options import BY_NAME
-
         have = ", ".join(f"{k}={v}" for k, v in declared.items()) or "none"
-        options = [k for k in unknown if k in BY_NAME]  # meant for the integrator, not the XML's defaults
+        options = [k for k in unknown if k in RAYCAST_OPTIONS]  # meant for the integrator, not the XML's defaults
         pairs = [f"{k}={defines[k]}" for k in options]
         hint = ("; " + ", ".join(map(repr, options)) + (" is a raycast option" if len(options) == 1 else
                                                          " are raycast options")
