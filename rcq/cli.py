@@ -76,6 +76,9 @@ def _interruption(exc: BaseException):
     while seen is not None and id(seen) not in visited:
         if isinstance(seen, KeyboardInterrupt):
             return seen
+        if isinstance(seen, RuntimeError) and "Traceback" in str(seen) and "KeyboardInterrupt" in str(seen):
+            # Ctrl-C while Mitsuba builds a Python plugin (the scene's load): its error holds the traceback's text
+            return KeyboardInterrupt()
         visited.add(id(seen))
         seen = seen.__cause__ or seen.__context__
     return None

@@ -327,3 +327,31 @@ def test_render_of_an_xyz_film_writes_x_y_z_channels_and_an_srgb_png(tmp_path, c
     for i, c in enumerate("XYZ"):
         assert np.max(np.abs(files["xyz"][c] - expected[..., i])) < 1e-3, c
     assert np.max(np.abs(files["xyz_png"] - files["rgb_png"])) <= 1
+
+
+def test_ctrl_c_while_a_scene_loads_is_an_interruption(tmp_path, capsys, monkeypatch):
+    """A user presses Ctrl-C while ``rcq render`` (or a sweep's render) loads its scene, inside raycast's
+    constructor. Mitsuba wraps a Python plugin's error into its own RuntimeError ("failed to instantiate
+    integrator plugin of type "raycast": Traceback ... KeyboardInterrupt"), with no exception chain, so
+    the command said "rcq: error: At .../demo.xml ...: failed to instantiate ..." and exited 2 (seen in the
+    interrupted-sweep test above, SIGINT landing during a load). Now it is an interruption: exit 130,
+    "rcq: interrupted". Simulated by an option parse that raises KeyboardInterrupt, as SIGINT would."""
+    import rcq.options
+    from rcq.errors import interruption
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    scene = _scene(tmp_path, res=8)
+    monkeypatch.setattr(rcq.options.RaycastOptions, "parse", staticmethod(interrupted))
+    assert main(["render", str(scene), "-o", str(tmp_path / "x.png"), "-q"]) == 130
+    err = capsys.readouterr().err
+    assert err.strip().splitlines() == ["rcq: interrupted"], err
+    import mitsuba as mi
+
+    try:
+        mi.load_file(str(scene))
+    except RuntimeError as exc:  # Mitsuba's own wrapping, as the command met it
+        assert "failed to instantiate" in str(exc) and interruption(exc) is not None
+    else:
+        raise AssertionError("the load did not fail")
