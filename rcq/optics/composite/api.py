@@ -111,7 +111,11 @@ def composite(colors, alphas, background=None, *, compositing: str = "front_to_b
     Returns:
         ``(C, A)``: the colour (rays, 3), including the background (behind
         the accumulated opacity), and the accumulated opacity A (rays,) for
-        front to back (None back to front, which keeps no A). In fixed
+        front to back (None back to front, which keeps no A). In float mode
+        A and the background's weight 1 - A are formed in float64 from the
+        kernel's compensated optical depth tau, as ``-expm1(-tau)`` and
+        ``exp(-tau)``: thin fog keeps its relative precision in A too
+        (``1 - T`` of a float32 T would lose it). In fixed
         point, C and A are the buffer's values :math:`k/2^N`, exact in
         float64; front to back, the background is added in float64,
         ``C + (1 - A) * background``.
@@ -136,9 +140,15 @@ def composite(colors, alphas, background=None, *, compositing: str = "front_to_b
     else:
         Cd, Td = comp.finish(acc)
         C = np.array(Cd, dtype=np.float64).T
-        T = None if Td is None else np.array(Td, dtype=np.float64)
+        if Td is None:
+            T = None
+        else:
+            # A from the kernel's compensated optical depth in float64, not 1 - T: the float32 T of an
+            # opacity of 1e-9 is exactly 1, and 1 - T would give A = 0 beside C = 1e-9.
+            tau = np.array(acc.tau, dtype=np.float64) - np.array(acc.tau_err, dtype=np.float64)
+            T, A = np.exp(-tau), -np.expm1(-tau)
     if T is None:
         return C, None
     if bg is not None:
         C = C + T[:, None] * bg
-    return C, 1.0 - T
+    return C, (A if not fixed else 1.0 - T)
