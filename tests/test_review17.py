@@ -6,8 +6,10 @@ the expected values are derived there from the formulas, not from rcq's own twin
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import rcq
+from rcq.errors import OptionError
 
 
 def test_composite_keeps_the_opacity_of_thin_fog():
@@ -30,3 +32,23 @@ def test_composite_keeps_the_opacity_of_thin_fog():
     # with a background of 1: C + (1 - A) * 1 = (colour 1 everywhere) 1
     C, A = rcq.composite(np.ones((1, n, 3)), np.full((1, n), 1e-6), [1.0, 1.0, 1.0])
     assert np.all(np.abs(C - 1.0) < 1e-6), C
+
+
+@pytest.mark.parametrize("bits", [True, 8.7, "12", 0, 33])
+def test_composite_int_ref_refuses_a_bit_count_that_is_not_an_integer(bits):
+    r"""A user checks a fixed-point composite against its integer twin,
+    ``composite_int_ref(colors, alphas, accumulation_bits=...)``, five white samples of opacity 0.3.
+    Before: ``True`` (meant as 'fixed point on') composited in a 1-bit buffer, C = A = 1.0 (float: 1 -
+    0.7^5 = 0.832), and 8.7 or "12" ran silently as int() made them (8.7: an 8-bit buffer, 0.83203125),
+    while ``rcq.composite`` refuses all three (0e4ffdd). Now the twin refuses them as rcq.composite does,
+    naming 'accumulation_bits' and the range 1 to 32; 8 and np.int64(8) still give 213/256 =
+    0.83203125 (opacity code round(0.3 * 256) = 77; A in LSBs: A += round_half_up(77 (256 - A) / 256) gives
+    77, 131, 169, 195, 213; white colour: C = A)."""
+    from rcq.optics.composite.twins import composite_int_ref
+
+    c, a = np.ones((1, 5, 3)), np.full((1, 5), 0.3)
+    with pytest.raises(OptionError, match=r"'accumulation_bits' must be an integer from 1 to 32"):
+        composite_int_ref(c, a, accumulation_bits=bits)
+    for ok in (8, np.int64(8)):
+        C, A = composite_int_ref(c, a, accumulation_bits=ok)
+        assert A[0] == 213 / 256 and np.all(C == 213 / 256), (C, A)

@@ -101,13 +101,16 @@ def composite_int_ref(colors, alphas, background=None, *, compositing: str = "fr
         ``(C (rays, 3), A (rays,) or None)`` as float64 arrays of the
         buffer's values (exact: :math:`k/2^N` with N <= 32).
     """
-    bits = int(accumulation_bits)
     if compositing not in COMPOSITINGS:
         raise OptionError(f"composite_int_ref: 'compositing' must be one of {COMPOSITINGS} (got {compositing!r})")
     if rounding not in ROUNDINGS:
         raise OptionError(f"composite_int_ref: 'rounding' must be one of {ROUNDINGS} (got {rounding!r})")
-    if not 1 <= bits <= 32:
-        raise OptionError(f"composite_int_ref: 'accumulation_bits' must be 1 to 32 (got {accumulation_bits!r})")
+    # as check_inputs: True is 1 to Python (a 1-bit buffer), and int(8.7) would be 8 bits without a word
+    if (isinstance(accumulation_bits, (bool, np.bool_))
+            or not (isinstance(accumulation_bits, (int, np.integer)) and 1 <= accumulation_bits <= 32)):
+        raise OptionError(f"composite_int_ref: 'accumulation_bits' must be an integer from 1 to 32 "
+                          f"(got {accumulation_bits!r})")
+    bits = int(accumulation_bits)
     q = lambda x: Fraction(code(x, bits, rounding), 2**bits)  # noqa: E731
     R = lambda x: _write(x, bits, rounding)  # noqa: E731
     rays = len(alphas)
