@@ -52,3 +52,29 @@ def test_composite_int_ref_refuses_a_bit_count_that_is_not_an_integer(bits):
     for ok in (8, np.int64(8)):
         C, A = composite_int_ref(c, a, accumulation_bits=ok)
         assert A[0] == 213 / 256 and np.all(C == 213 / 256), (C, A)
+
+
+def test_numpy_scalars_are_numbers_to_the_tfs_and_the_bit_formulas():
+    r"""A user with a float32 volume builds a window over its range, ``WindowTF(vol.min(), vol.max())``
+    (NumPy returns np.float32 scalars), a Levoy TF at its mean, a window/level ramp from an np.int64, and
+    asks the bits of section 3.3 for ``np.float32(0.01)`` at ``np.int64(4)`` samples per voxel. Before:
+    each was refused as if out of range ("window 'lo' must be a finite number (got
+    np.float32(0.0027384758))", "'epsilon' must lie in (0, 1) (got np.float32(0.01))", "'samples_per_voxel'
+    must be > 0 (got np.int64(4))"). Now NumPy's real scalars are numbers (a bool still is not): the
+    window is [0.25, 0.75] as given, and the bits are the formula's: alpha' = 1 - (1 - 0.01)^(1/4) =
+    2.5094e-3, ceil(-log2 alpha') = ceil(8.64) = 9 under truncation, 8 to nearest."""
+    from rcq.optics import precision as pr
+    from rcq.optics.transfer import LevoyTF, WindowTF, colormap_tf, window_level_tf
+
+    vol = np.array([0.25, 0.5, 0.75], dtype=np.float32)
+    tf = WindowTF(vol.min(), vol.max())
+    assert (tf.lo, tf.hi) == (0.25, 0.75) and type(tf.lo) is float
+    assert LevoyTF(vol.mean(), radius=np.float32(2)).iso == 0.5
+    ramp = window_level_tf(np.int64(400), np.int64(40))
+    assert ramp.points[0, 0] == -160.0 and ramp.points[-1, 0] == 240.0
+    assert len(colormap_tf("gray", (0, 1), [[0, 0], [1, 1]], samples=np.int64(8)).points) >= 2
+    assert pr.bits_supersampling(np.float32(0.01), np.int64(4)) == 9
+    assert pr.bits_supersampling(np.float32(0.01), np.int64(4), "nearest") == 8
+    for bad in (lambda: WindowTF(True, 2.0), lambda: pr.bits_supersampling(0.01, True)):
+        with pytest.raises(OptionError):
+            bad()

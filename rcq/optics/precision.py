@@ -35,15 +35,21 @@ functions are checked against a brute-force search over b in the tests.
 from __future__ import annotations
 
 import math
+import numbers
 
 from rcq.errors import OptionError
 
 
+def _is_number(x) -> bool:
+    """A real number, Python's or NumPy's (``np.float32(0.01)``, ``np.int64(4)``), not a bool."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)  # (NumPy's bool_ is no numbers.Real)
+
+
 def check(epsilon: float, f: float) -> None:
     """Raise OptionError unless 0 < epsilon < 1 and f > 0."""
-    if not (isinstance(epsilon, (int, float)) and 0 < epsilon < 1):
+    if not (_is_number(epsilon) and 0 < epsilon < 1):
         raise OptionError(f"bits: 'epsilon' must lie in (0, 1) (got {epsilon!r})")
-    if not (isinstance(f, (int, float)) and math.isfinite(f) and f > 0):
+    if not (_is_number(f) and math.isfinite(f) and f > 0):
         raise OptionError(f"bits: 'samples_per_voxel' must be > 0 (got {f!r})")
 
 

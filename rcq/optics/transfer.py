@@ -35,6 +35,7 @@ Text forms, used by the XML plugin and the CLI:
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -43,6 +44,11 @@ import numpy as np
 
 from rcq.backend import device_array
 from rcq.errors import OptionError, read_json
+
+
+def _is_number(x) -> bool:
+    """A real number, Python's or NumPy's (``np.float32(0.5)``: a float32 volume's ``min()``), not a bool."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)  # (NumPy's bool_ is no numbers.Real)
 
 
 def _check_unit(name: str, values) -> np.ndarray:
@@ -293,7 +299,7 @@ class WindowTF:
     def __post_init__(self):
         for name in ("lo", "hi"):
             val = getattr(self, name)
-            if not isinstance(val, (int, float)) or not math.isfinite(val):
+            if not _is_number(val) or not math.isfinite(val):
                 raise OptionError(f"transfer function: window '{name}' must be a finite number (got {val!r})")
         # or equal in float32, as the kernel compares them (a traversed end is float32, an XML one float64:
         # 0.6 and 0.6 differ)
@@ -350,9 +356,9 @@ class LevoyTF:
     needs_gradient = True
 
     def __post_init__(self):
-        if not (isinstance(self.iso, (int, float)) and math.isfinite(self.iso)):
+        if not (_is_number(self.iso) and math.isfinite(self.iso)):
             raise OptionError(f"transfer function: levoy 'iso' must be a finite number (got {self.iso!r})")
-        if not (isinstance(self.radius, (int, float)) and math.isfinite(self.radius) and self.radius > 0):
+        if not (_is_number(self.radius) and math.isfinite(self.radius) and self.radius > 0):
             raise OptionError(f"transfer function: levoy 'radius' must be > 0 voxels (got {self.radius!r})")
         object.__setattr__(self, "color", tuple(_color3("color", self.color)))
         object.__setattr__(self, "alpha", float(_check_unit("alpha", self.alpha)))
@@ -490,8 +496,9 @@ def colormap_tf(colormap: str, range, opacity, samples: int = 33, tolerance: flo
         raise OptionError(f"transfer function: 'range' must be two numbers lo, hi (got {range!r})") from None
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
         raise OptionError(f"transfer function: colour map 'range' needs finite lo < hi (got {range!r})")
-    if not (isinstance(samples, int) and 2 <= samples <= 256):
+    if isinstance(samples, bool) or not (isinstance(samples, numbers.Integral) and 2 <= samples <= 256):
         raise OptionError(f"transfer function: 'samples' must be an integer from 2 to 256 (got {samples!r})")
+    samples = int(samples)
     t = _colormap_knots(cmap, tolerance, samples)
     rgb = np.clip(np.asarray(cmap(t), dtype=np.float64)[:, :3], 0.0, 1.0)
     xs = lo + t * (hi - lo)
@@ -509,10 +516,11 @@ def window_level_tf(window: float, level: float, alpha: float = 1.0, color=(1.0,
     window shows it).
     """
     for name, val in (("window", window), ("level", level)):
-        if not isinstance(val, (int, float)) or not math.isfinite(val):
+        if not _is_number(val) or not math.isfinite(val):
             raise OptionError(f"transfer function: '{name}' must be a finite number (got {val!r})")
     if window <= 0:
         raise OptionError(f"transfer function: 'window' must be > 0 (got {window!r})")
+    window, level = float(window), float(level)
     lo, hi = level - window / 2.0, level + window / 2.0
     a = float(_check_unit("alpha", alpha))
     opacity = [[lo, 0.0], [hi, a]]
