@@ -78,3 +78,30 @@ def test_numpy_scalars_are_numbers_to_the_tfs_and_the_bit_formulas():
     for bad in (lambda: WindowTF(True, 2.0), lambda: pr.bits_supersampling(0.01, True)):
         with pytest.raises(OptionError):
             bad()
+
+
+@pytest.mark.parametrize("K", [3, 40])  # the chain of comparisons, and the binary search from 32 points
+def test_a_linear_tf_is_constant_beyond_its_ends_at_infinity_too(K):
+    r"""A user evaluates a LinearTF in Dr.Jit at values beyond its points, ``tf.eval(mi.Float([-inf,
+    -1e30, 1e30, inf]))`` (a data set whose background is -inf, or a probe at infinity). The docstring says
+    the TF is constant beyond its ends, and eval_ref and eval_arrays give the end points' rows there.
+    Before: 1e30 and -1e30 gave the end rows, but +-inf gave NaN in every channel (the flat segment's
+    0 * (v - x_k) is 0 * inf). Now +-inf gives the end rows too: with points (0, 0,0,0,0) ... (1,
+    1,1,1,0.9) colour 0 and opacity 0 below, colour 1 and opacity 0.9 above (float32 of 0.9); NaN stays
+    NaN."""
+    import mitsuba as mi
+
+    from rcq.optics.transfer import LinearTF
+
+    x = np.linspace(0.0, 1.0, K)
+    pts = np.column_stack([x, x, x, x, 0.9 * x])
+    tf = LinearTF(pts)
+    v = np.array([-np.inf, -1e30, 1e30, np.inf, np.nan], dtype=np.float32)
+    rgb, alpha = tf.eval(mi.Float(v))
+    rgb, alpha = np.array(rgb).T, np.array(alpha)
+    a9 = np.float32(0.9)
+    assert np.array_equal(alpha[:4], [0, 0, a9, a9]), alpha
+    assert np.array_equal(rgb[:4], [[0] * 3, [0] * 3, [1] * 3, [1] * 3]), rgb
+    assert np.isnan(alpha[4]) and np.all(np.isnan(rgb[4]))
+    _, _, d_rgb, d_alpha = tf.eval_with_slopes(mi.Float(v[:4]))
+    assert np.array_equal(np.array(d_alpha), [0, 0, 0, 0]) and np.all(np.array(d_rgb) == 0)

@@ -221,7 +221,8 @@ class LinearTF:
     @staticmethod
     def _finish(v, x_sel, c_sel, s_sel):
         """The segment's line at v, clipped, and its slopes where it is not clipped."""
-        dv = v - x_sel
+        # v = +-inf lies beyond the ends, where every slope is 0: 0 * inf would be NaN, not the end value
+        dv = dr.select(dr.isinf(v), 0.0, v - x_sel)
         raw = [dr.fma(s_sel[j], dv, c_sel[j]) for j in range(4)]
         # Rounding can push a steep segment a hair past its end values.
         out = [dr.clip(o, 0.0, 1.0) for o in raw]
