@@ -105,3 +105,28 @@ def test_a_linear_tf_is_constant_beyond_its_ends_at_infinity_too(K):
     assert np.isnan(alpha[4]) and np.all(np.isnan(rgb[4]))
     _, _, d_rgb, d_alpha = tf.eval_with_slopes(mi.Float(v[:4]))
     assert np.array_equal(np.array(d_alpha), [0, 0, 0, 0]) and np.all(np.array(d_rgb) == 0)
+
+
+def test_the_window_and_levoy_twins_take_a_value_at_the_bound_as_the_kernel_does():
+    r"""A user plots a window TF and a Levoy TF with their float64 twins, ``WindowTF(0.1, 0.2).eval_ref(
+    np.linspace(0, 1, 11))`` and ``LevoyTF(0.1).eval_ref(0.1, 0.0)``. The docstrings say colour and opacity
+    for lo <= v <= hi, and opacity alpha_v exactly at the iso-value where the gradient is 0. Before: the
+    twins compared the float64 value 0.1 with float32(0.1) = 0.10000000149 (below it: outside the window,
+    opacity 0 at v = 0.1; distance 1.5e-9 from the iso: opacity 0), while the kernels, given the same 0.1,
+    gave 1 in both. Now the twins compare the value as the kernel reads it (rounded to float32): the window
+    holds 0.1 and 0.2 (opacity 1 at values 0.1, 0.2, 0 at 0.0, 0.3), the Levoy TF has opacity 1 at its iso,
+    and both agree with the kernels."""
+    import mitsuba as mi
+
+    from rcq.optics.transfer import LevoyTF, WindowTF
+
+    v = np.linspace(0.0, 1.0, 11)
+    tf = WindowTF(0.1, 0.2)
+    _, alpha = tf.eval_ref(v)
+    assert np.array_equal(alpha, [0, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0]), alpha
+    assert np.array_equal(np.array(tf.eval(mi.Float(v))[1]), alpha)
+    for lo, hi in ((0.7, 0.8), (1 / 3, 2 / 3)):  # float32(0.7) lies below 0.7, float32(1/3) above 1/3
+        assert np.array_equal(WindowTF(lo, hi).eval_ref([lo, hi])[1], [1, 1])
+    lv = LevoyTF(0.1)
+    assert lv.eval_ref(np.array([0.1, 0.2]), np.array([0.0, 0.0]))[1].tolist() == [1.0, 0.0]
+    assert np.array(lv.eval(mi.Float([0.1, 0.2]), mi.Float([0.0, 0.0]))[1]).tolist() == [1.0, 0.0]

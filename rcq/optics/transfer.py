@@ -51,6 +51,13 @@ def _is_number(x) -> bool:
     return isinstance(x, numbers.Real) and not isinstance(x, bool)  # (NumPy's bool_ is no numbers.Real)
 
 
+def _as_kernel_sees(v) -> np.ndarray:
+    """float64 NumPy array of the values ``v`` rounded to float32, as the kernel reads them (the twins of the
+    TFs that compare a value with a bound: beyond float32's range, +-inf)."""
+    with np.errstate(over="ignore"):
+        return np.asarray(v, dtype=np.float64).astype(np.float32).astype(np.float64)
+
+
 def _check_unit(name: str, values) -> np.ndarray:
     arr = np.asarray(values, dtype=np.float64)
     shown = arr.tolist() if arr.ndim else float(arr)  # a list, not a NumPy repr cut over lines
@@ -322,8 +329,9 @@ class WindowTF:
         return mi.Color3f(*c), dr.select(inside, op(self.alpha), 0.0)
 
     def eval_ref(self, v):
-        v = np.asarray(v, dtype=np.float64)
-        # The kernel compares against float32 bounds; so does the twin.
+        # The kernel compares float32 values against float32 bounds; so does the twin: a value given in
+        # float64 is compared as the kernel sees it, so v = lo or hi lies inside (0.1 is below float32(0.1)).
+        v = _as_kernel_sees(v)
         lo, hi = float(np.float32(self.lo)), float(np.float32(self.hi))
         inside = (v >= lo) & (v <= hi)
         rgb = np.where(inside[..., None], np.array(self.color), np.array(self.outside_color))
@@ -379,8 +387,9 @@ class LevoyTF:
         return mi.Color3f(*(op(c) for c in self.color)) + 0.0 * v, a
 
     def eval_ref(self, v, gmag):
-        v, gmag = np.asarray(v, dtype=np.float64), np.asarray(gmag, dtype=np.float64)
-        dist = np.abs(v - np.float32(self.iso))
+        # v as the kernel sees it (float32), against the float32 iso: v = iso is at distance 0
+        v, gmag = _as_kernel_sees(v), np.asarray(gmag, dtype=np.float64)
+        dist = np.abs(v - float(np.float32(self.iso)))
         width = self.radius * gmag
         with np.errstate(divide="ignore", invalid="ignore"):
             frac = np.where(width > 0, 1.0 - dist / width, np.where(dist == 0, 1.0, 0.0))
