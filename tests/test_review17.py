@@ -130,3 +130,29 @@ def test_the_window_and_levoy_twins_take_a_value_at_the_bound_as_the_kernel_does
     lv = LevoyTF(0.1)
     assert lv.eval_ref(np.array([0.1, 0.2]), np.array([0.0, 0.0]))[1].tolist() == [1.0, 0.0]
     assert np.array(lv.eval(mi.Float([0.1, 0.2]), mi.Float([0.0, 0.0]))[1]).tolist() == [1.0, 0.0]
+
+
+def test_the_bit_formulas_are_exact_below_a_power_of_two_and_refuse_what_float64_cannot_hold(capsys):
+    r"""A user asks the bits of section 3.3 for an opacity one ulp below 1/16, eps = 0.0625 - 2^-57, at f =
+    1 (and below 1/4 at f = 1/2). With eps < 2^-4, eps 2^4 < 1 truncates to 0: the sample needs 5 bits
+    (eps 2^5 >= 1) to stay nonzero, and to nearest 4 (eps 2^3 < 1/2 <= eps 2^4); the transmittance eps
+    (f = 1) or eps^2 < 2^-4 (f = 1/2) needs 5 bits truncated. Before: 4, 3, 4 and 4, one bit short each
+    (``ceil(-log2 x)`` with log2 rounded to the power of two), so a buffer of the bits returned drops the
+    sample or makes it opaque. Now the bits come from the float64 value's exponent (frexp), exactly.
+    And ``bits_subsampling(0.5, 1e-310)`` raised OverflowError ('cannot convert float infinity to
+    integer'), ``rcq bits --epsilon 1e-320 --samples-per-voxel 1e10`` printed 'rcq: error: math domain
+    error': now both say which value leaves float64 and what to give. The report's examples hold: 2^-8 at
+    f = 1, 4 and 1/2: 8, 10 and 16 bits."""
+    from rcq.cli import main
+    from rcq.optics import precision as pr
+
+    e4, e2 = float(np.nextafter(2**-4, 0)), float(np.nextafter(0.25, 0))
+    assert pr.bits_supersampling(e4, 1) == 5 and pr.bits_supersampling(e4, 1, "nearest") == 4
+    assert pr.bits_subsampling(e4, 1) == 5 and pr.bits_subsampling(e2, 0.5) == 5
+    assert (pr.bits_supersampling(2**-8, 1), pr.bits_supersampling(2**-8, 4), pr.bits_subsampling(2**-8, 0.5)) \
+        == (8, 10, 16)
+    with pytest.raises(OptionError, match=r"epsilon\^\(1/f\) of epsilon = 0.5 at samples_per_voxel = 1e-310"):
+        pr.bits_subsampling(0.5, 1e-310)
+    assert main(["bits", "--epsilon", "1e-320", "--samples-per-voxel", "1e10"]) == 2
+    err = capsys.readouterr().err
+    assert "corrected opacity alpha'" in err and "more than 1074 bits" in err, err

@@ -54,36 +54,65 @@ def check(epsilon: float, f: float) -> None:
 
 
 def corrected_opacity(alpha: float, f: float) -> float:
-    """alpha' = 1 - (1 - alpha)^(1/f) in float64, accurate for small alpha."""
+    """alpha' = 1 - (1 - alpha)^(1/f) in float64, accurate for small alpha; alpha itself at f = 1."""
+    if f == 1:
+        return float(alpha)
     return -math.expm1(math.log1p(-alpha) / f)
 
 
 def transmittance_of_near_opaque(epsilon: float, f: float) -> float:
-    """1 - alpha' for a voxel opacity 1 - epsilon: epsilon^(1/f), exactly formed."""
-    return math.exp(math.log(epsilon) / f)
+    """1 - alpha' for a voxel opacity 1 - epsilon: epsilon^(1/f) (one correctly rounded ``pow``: exact where
+    the power is a float64, e.g. 0.5^2)."""
+    return float(epsilon) ** (1.0 / f)
+
+
+def _beyond_float64(epsilon, f, what: str) -> OptionError:
+    return OptionError(f"bits: {what} of epsilon = {epsilon!r} at samples_per_voxel = {f!r} is below float64's "
+                       "smallest value (5e-324): it needs more than 1074 bits; give a larger 'epsilon' or a "
+                       "'samples_per_voxel' nearer 1")
+
+
+def _check_rounding(rounding: str) -> None:
+    if rounding not in ("truncate", "nearest"):
+        raise OptionError(f"bits: 'rounding' must be 'truncate' or 'nearest' (got {rounding!r})")
 
 
 def bits_supersampling(epsilon: float, f: float, rounding: str = "truncate") -> int:
-    """Bits for the corrected opacity of a voxel opacity epsilon to stay nonzero."""
+    r"""Bits for the corrected opacity of a voxel opacity epsilon to stay nonzero.
+
+    The smallest b with :math:`Q_b(\alpha') > 0` for the float64 :math:`\alpha'`, exactly: with
+    :math:`\alpha' = m\,2^e`, :math:`m \in [1/2, 1)` (``frexp``), :math:`\alpha' 2^b \ge 1 \iff
+    b \ge 1 - e` (truncate) and :math:`\alpha' 2^b \ge 1/2 \iff b \ge -e` (nearest): the module's
+    :math:`\lceil -\log_2\alpha' \rceil` (minus 1), without ``log2``'s rounding, which makes an
+    :math:`\alpha'` one ulp below a power of two that power.
+    """
     check(epsilon, f)
+    _check_rounding(rounding)
     a = corrected_opacity(epsilon, f)
-    b = math.ceil(-math.log2(a))
-    if rounding == "nearest":
-        b -= 1
-    elif rounding != "truncate":
-        raise OptionError(f"bits: 'rounding' must be 'truncate' or 'nearest' (got {rounding!r})")
-    return max(b, 0)
+    if a == 0.0:
+        raise _beyond_float64(epsilon, f, "the corrected opacity alpha'")
+    e = math.frexp(a)[1]
+    # truncate: at least 1 (Q_0 of an alpha' below 1 is 0), also where alpha' rounds to 1
+    return max(1 - e, 1) if rounding == "truncate" else max(-e, 0)
 
 
 def bits_subsampling(epsilon: float, f: float, rounding: str = "truncate") -> int:
-    """Bits for the corrected opacity of a voxel opacity 1 - epsilon to stay below 1."""
+    r"""Bits for the corrected opacity of a voxel opacity 1 - epsilon to stay below 1.
+
+    The smallest b with :math:`t\,2^b \ge 1` (truncate) or :math:`> 1/2` (nearest) for the transmittance
+    :math:`t = \varepsilon^{1/f}` in float64, exactly from :math:`t = m\,2^e` (``frexp``): 1 - e, and for
+    nearest -e (1 - e where t is a power of two): the module's :math:`\lceil -\log_2 t \rceil` and
+    :math:`\lfloor -\log_2 t \rfloor`, without ``log2``'s rounding.
+    """
     check(epsilon, f)
-    x = -math.log2(epsilon) / f  # -log2 of the transmittance eps^(1/f)
-    if rounding == "truncate":
-        return max(math.ceil(x), 0)
-    if rounding == "nearest":
-        return max(math.floor(x), 0)
-    raise OptionError(f"bits: 'rounding' must be 'truncate' or 'nearest' (got {rounding!r})")
+    _check_rounding(rounding)
+    t = transmittance_of_near_opaque(epsilon, f)
+    if t == 0.0:
+        raise _beyond_float64(epsilon, f, "the transmittance epsilon^(1/f)")
+    m, e = math.frexp(t)
+    if rounding == "truncate":  # at least 1 (t < 1 truncates to 0 with 0 bits), also where t rounds to 1
+        return max(1 - e, 1)
+    return max(1 - e if m == 0.5 else -e, 0)
 
 
 # --------------------------------------------------------------------------
@@ -92,12 +121,15 @@ def bits_subsampling(epsilon: float, f: float, rounding: str = "truncate") -> in
 
 def _q(x: float, b: int, rounding: str) -> int:
     y = math.ldexp(x, b)  # exact scaling by 2^b
-    return math.floor(y + 0.5) if rounding == "nearest" else math.floor(y)
+    k = math.floor(y)
+    # half up from the exact fraction: y + 0.5 rounds up where y lies within half an ulp below a tie
+    return k + 1 if rounding == "nearest" and y - k >= 0.5 else k
 
 
 def bits_supersampling_brute(epsilon: float, f: float, rounding: str = "truncate", b_max: int = 1100) -> int:
     a = corrected_opacity(epsilon, f)
-    for b in range(b_max + 1):
+    # alpha' < 1 exactly (float64 may round it to 1): truncated with 0 bits it is 0
+    for b in range(1 if rounding == "truncate" else 0, b_max + 1):
         if _q(a, b, rounding) > 0:
             return b
     raise ValueError("no bit count up to b_max")
@@ -105,7 +137,7 @@ def bits_supersampling_brute(epsilon: float, f: float, rounding: str = "truncate
 
 def bits_subsampling_brute(epsilon: float, f: float, rounding: str = "truncate", b_max: int = 1100) -> int:
     t = transmittance_of_near_opaque(epsilon, f)
-    for b in range(b_max + 1):
+    for b in range(1 if rounding == "truncate" else 0, b_max + 1):  # t < 1 exactly, as alpha' above
         y = math.ldexp(t, b)
         ok = y >= 1.0 if rounding == "truncate" else y > 0.5
         if ok:
