@@ -156,3 +156,29 @@ def test_the_bit_formulas_are_exact_below_a_power_of_two_and_refuse_what_float64
     assert main(["bits", "--epsilon", "1e-320", "--samples-per-voxel", "1e10"]) == 2
     err = capsys.readouterr().err
     assert "corrected opacity alpha'" in err and "more than 1074 bits" in err, err
+
+
+@pytest.mark.parametrize("wrap", ["clamp", "repeat", "mirror"])
+def test_the_nearest_twin_picks_mitsubas_voxel_on_a_cell_face(wrap):
+    r"""A user checks a ``filter_type="nearest"`` grid against the twin, ``nearest_ref(data, u)``, at the
+    float32 points the kernel reads, on a row of 10 voxels holding 0 .. 9, at u = float32(0.7) =
+    0.69999999 (a cell face) and, beyond the box, float32(11/7) on 7 voxels. Mitsuba's nearest lookup
+    (``Texture3f``, as the gridvolume) forms N u in float32: float32(0.69999999 * 10) = 7.0, voxel 7;
+    float32(1.5714285 * 7) = 11.0, voxel 11 mod 7 = 4 (repeat) or 2 (mirror: 13 - 11). Before: the twin
+    formed N u in float64 (6.9999999, 10.99999976) and read voxel 6 (and 3, 3 of the second), another
+    voxel than the lookup it is the twin of. Now it forms N u as the lookup does and agrees with
+    Mitsuba's texture at these points."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.volume.grid import nearest_ref
+
+    modes = {"clamp": dr.WrapMode.Clamp, "repeat": dr.WrapMode.Repeat, "mirror": dr.WrapMode.Mirror}
+    for n, x in ((10, np.float32(0.7)), (7, np.float32(11 / 7))):
+        data = np.arange(n, dtype=np.float32).reshape(1, 1, n)
+        u = np.array([[x, 0.5, 0.5]], dtype=np.float32)
+        tex = mi.Texture3f(mi.TensorXf(data[..., None]), filter_mode=dr.FilterMode.Nearest, wrap_mode=modes[wrap])
+        theirs = float(np.array(tex.eval(mi.Point3f(*(mi.Float(float(c)) for c in u[0])))[0])[0])
+        expect = {10: 7.0, 7: {"clamp": 6.0, "repeat": 4.0, "mirror": 2.0}[wrap]}[n]
+        assert theirs == expect
+        assert nearest_ref(data, u.astype(np.float64), wrap)[0] == expect, (n, wrap)

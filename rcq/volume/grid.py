@@ -479,13 +479,20 @@ def _wrap_ref(i: np.ndarray, n: int, wrap: str) -> np.ndarray:
 
 def nearest_ref(data: np.ndarray, u: np.ndarray, wrap: str = "clamp") -> np.ndarray:
     """float64 twin of the gridvolume's nearest lookup (``filter_type="nearest"``): the voxel
-    floor(N u) along each axis, wrapped (clamp: clipped) as Dr.Jit's ``tex_wrap``."""
+    floor(N u) along each axis, wrapped (clamp: clipped) as Dr.Jit's ``tex_wrap``.
+
+    N u is formed as the lookup forms it, the float32 product of the float32 u: on a cell face the
+    voxel is Mitsuba's (float32(0.7) * 10 is 7 in float32, 6.9999999 in float64)."""
     data = np.asarray(data)
     Z, Y, X = data.shape
     u = np.asarray(u, dtype=np.float64)
     out_shape = u.shape[:-1]
-    u = u.reshape(-1, 3)
-    idx = [_wrap_ref(np.floor(u[:, axis] * n).astype(np.int64), n, wrap) for axis, n in enumerate((X, Y, Z))]
+    with np.errstate(over="ignore", invalid="ignore"):
+        u32 = u.reshape(-1, 3).astype(np.float32)
+        cell = [np.floor(u32[:, axis] * np.float32(n)).astype(np.float64) for axis, n in enumerate((X, Y, Z))]
+    # beyond float32's range or NaN: voxel 0, as the lookup's select maps a non-finite N u to 0
+    idx = [_wrap_ref(np.where(np.isfinite(c), c, 0.0).astype(np.int64), n, wrap) for c, n in zip(cell, (X, Y, Z),
+                                                                                                strict=True)]
     return data[idx[2], idx[1], idx[0]].astype(np.float64).reshape(out_shape)
 
 
