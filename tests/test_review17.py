@@ -182,3 +182,22 @@ def test_the_nearest_twin_picks_mitsubas_voxel_on_a_cell_face(wrap):
         expect = {10: 7.0, 7: {"clamp": 6.0, "repeat": 4.0, "mirror": 2.0}[wrap]}[n]
         assert theirs == expect
         assert nearest_ref(data, u.astype(np.float64), wrap)[0] == expect, (n, wrap)
+
+
+def test_an_opaque_voxel_stays_opaque_at_every_sampling_rate():
+    r"""A user corrects opacities for a rate f with ``correct_opacity(mi.Float([1.0]), f)`` (Bentum's
+    1 - (1 - alpha)^(1/f), "any positive value" of f) and its twin ``correct_opacity_ref``. For alpha = 1
+    the formula is 1 - 0^(1/f) = 1 at every f. Before: the optical depth TAU_MAX = 1e6 divided by f gave
+    1 - e^-1 = 0.632 at f = 1e6 and 1 - e^-10 = 0.99995 at f = 1e5 (both the kernel and the twin), while
+    segment_opacity_f64 keeps alpha = 1 at 1. Now both give 1 at alpha >= 1; other opacities are as
+    before (0.5 at f = 1e6: 1 - 0.5^(1e-6) = 6.931469e-7)."""
+    import mitsuba as mi
+
+    from rcq.optics import opacity as op
+
+    for f in (1e5, 1e6):
+        assert np.array(op.correct_opacity(mi.Float([1.0]), f))[0] == 1.0
+        assert op.correct_opacity_ref(np.array([1.0]), f)[0] == 1.0
+    expect = -np.expm1(np.log1p(-0.5) / 1e6)
+    assert abs(np.array(op.correct_opacity(mi.Float([0.5]), 1e6))[0] - expect) <= 1e-6 * expect
+    assert abs(op.correct_opacity_ref(np.array([0.5]), 1e6)[0] - expect) <= 1e-15

@@ -97,9 +97,11 @@ def correct_opacity(alpha, f):
 
     ``f`` is the number of samples per voxel length (any positive value,
     float or Dr.Jit array). Accurate from :math:`\alpha = 10^{-9}` to
-    :math:`1 - 10^{-7}` (see :func:`neg_log1m`, :func:`one_minus_exp`).
+    :math:`1 - 10^{-7}` (see :func:`neg_log1m`, :func:`one_minus_exp`);
+    :math:`\alpha = 1` gives 1 at every f (:math:`1 - 0^{1/f}`), not the
+    opacity of ``TAU_MAX / f``, which falls to :math:`1 - e^{-1}` at f = 1e6.
     """
-    return one_minus_exp(neg_log1m(alpha) / f)
+    return dr.select(alpha >= 1.0, 1.0, one_minus_exp(neg_log1m(alpha) / f))
 
 
 # --------------------------------------------------------------------------
@@ -189,5 +191,6 @@ def one_minus_exp_ref(tau):
 
 
 def correct_opacity_ref(alpha, f):
-    """float64 twin of :func:`correct_opacity`."""
-    return one_minus_exp_ref(neg_log1m_ref(alpha) / np.asarray(f, dtype=np.float64))
+    """float64 twin of :func:`correct_opacity` (1 at alpha >= 1, as there)."""
+    alpha = np.asarray(alpha, dtype=np.float64)
+    return np.where(alpha >= 1.0, 1.0, one_minus_exp_ref(neg_log1m_ref(alpha) / np.asarray(f, dtype=np.float64)))
