@@ -21,8 +21,8 @@ hypothesis that both have the same expectation. Three tests, each at level
 
 Channels are averaged first (a pixel's channels are strongly correlated,
 often exactly proportional, which would make the sum of squares count one
-pixel three times). Pixels where both variances are zero are compared exactly and skipped
-when equal.
+pixel three times). Pixels where both sides are constant over their batches are compared
+exactly and skipped when equal (within 1e-6), with a ``floor`` too.
 
 ``floor``: a Monte Carlo estimator whose samples take few values (volpath
 with albedo 0 returns ``L_env`` or 0 per sample) shows a sample variance of 0
@@ -89,8 +89,14 @@ def agreement(
     if a.ndim == 4:
         a, b = a.mean(axis=-1), b.mean(axis=-1)
     t, dof, diff, se2 = welch_t(a, b, floor)
-    exact = se2 == 0
-    mismatch_exact = bool(np.any(exact & (np.abs(diff) > 1e-6)))
+    # Both sides the same in every batch (the background both render exactly): equal means carry no
+    # information and are skipped, floor or not (with a floor their t would be 0, counted as a pixel of
+    # the null: a larger Šidák N and a sum of t^2 short of its null mean); unequal ones are a mismatch
+    # without a floor, and tested with it.
+    constant = (np.ptp(a, axis=0) == 0) & (np.ptp(b, axis=0) == 0)
+    equal = constant & (np.abs(diff) <= 1e-6)
+    exact = equal | (se2 == 0)
+    mismatch_exact = bool(np.any(exact & ~equal))
     use = ~exact
     n = int(use.sum())
     t_img = np.where(use, t, 0.0)

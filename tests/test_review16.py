@@ -1,0 +1,60 @@
+r"""A researcher's review of the numbers rcq's reports write (sweep, compare, precision, bits, study),
+each checked against an independent computation from the images and files written. Each test's
+docstring says what the user did, what happened before and what happens now, with the numbers."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+
+def _welch_sumsq(a: np.ndarray, b: np.ndarray, floor: float):
+    """Welch t per value of (B, N) stacks with ``floor``^2 added to each standard error squared, the
+    Welch-Satterthwaite degrees of freedom (at least min(B) - 1), and the sum-of-t^2 test's one-sided
+    p-value against sum E[F(1, nu)] with Var F(1, nu) (nu at least 4.5), as the stats module states."""
+    na, nb = len(a), len(b)
+    va, vb = a.var(0, ddof=1) / na, b.var(0, ddof=1) / nb
+    se2 = va + vb + floor**2
+    t = (a.mean(0) - b.mean(0)) / np.sqrt(se2)
+    nu = np.maximum(se2**2 / (va**2 / (na - 1) + vb**2 / (nb - 1)), min(na, nb) - 1)
+    p_min = float((2 * stats.t.sf(np.abs(t), nu)).min())
+    nu = np.maximum(nu, 4.5)
+    z = (np.sum(t**2) - np.sum(nu / (nu - 2))) / np.sqrt(np.sum(2 * nu**2 * (nu - 1) / ((nu - 2) ** 2 * (nu - 4))))
+    return t, 1 - (1 - p_min) ** t.size, float(stats.norm.sf(z))
+
+
+def test_the_agreement_test_skips_background_both_render_exactly(capsys):
+    """``rcq compare scatter`` (no environment: raycast and volpath both render exactly 0 beside the volume)
+    tests with a floor, ``sample_bound / (B spp)``, added to every standard error. The pixels both sides
+    render the same in every batch were, against the stats module's word ("compared exactly and skipped
+    when equal"), tested as t = 0: on ``scatter`` at 16x16, 33 of 256 pixels, on a view that is 90 %
+    background 90 % of the Sidak N and of the sum of t^2's null mean. Here (synthetic batches as compare
+    makes them: 4 raycast, 6 volpath; floor 1e-3) 100 volume pixels carry a bias of +-0.03 (alternating,
+    so the image mean does not see it; volpath's per-batch noise 0.05) beside 900 pixels of exact
+    background 0.25: before, "agree" with p(sum t^2) = 1 and p(pixel) = 0.64 over 1000 values; now those
+    900 are skipped: the 100 are tested alone, "DISAGREE" with p(sum t^2) = 1.2e-10 and p(pixel) = 0.097,
+    both equal to the test recomputed here on the 100 values alone."""
+    from rcq.analysis.stats import agreement
+
+    rng = np.random.default_rng(1)
+    n_vol, n_bg, floor = 100, 900, 1e-3
+    bias = 0.03 * np.where(np.arange(n_vol) % 2, 1.0, -1.0)
+    a, b = np.full((4, n_vol + n_bg), 0.25), np.full((6, n_vol + n_bg), 0.25)
+    a[:, :n_vol] = 0.5 + bias + 0.03 * rng.standard_normal((4, n_vol))
+    b[:, :n_vol] = 0.5 + 0.05 * rng.standard_normal((6, n_vol))
+    verdict, t_img = agreement(a[:, None, :], b[:, None, :], alpha=0.01, floor=floor)
+    t, p_pixel, p_sumsq = _welch_sumsq(a[:, :n_vol], b[:, :n_vol], floor)
+    assert p_sumsq < 1e-6 and np.mean(a[:, :n_vol]) - np.mean(b[:, :n_vol]) < 0.01
+    assert verdict.pixels == n_vol, verdict
+    assert np.isclose(verdict.p_sumsq, p_sumsq, rtol=1e-6, atol=0), (verdict, p_sumsq)
+    assert np.isclose(verdict.p_pixel, p_pixel, rtol=1e-6), (verdict, p_pixel)
+    assert np.isclose(verdict.max_abs_t, np.abs(t).max(), rtol=1e-12)
+    assert not verdict.passed
+    assert np.all(t_img[0, n_vol:] == 0)
+    # Without a floor the background is compared exactly, as before: equal passes, unequal fails.
+    ok, _ = agreement(a[:, None, :], b[:, None, :] * 1.0, alpha=0.01, floor=0.0)
+    assert ok.pixels == n_vol
+    b[:, n_vol:] = 0.25 + 1e-3
+    assert not agreement(a[:, None, :], b[:, None, :], alpha=0.01, floor=0.0)[0].passed
+    assert agreement(a[:, None, :], b[:, None, :], alpha=0.01, floor=floor)[0].pixels == n_vol + n_bg
+
