@@ -58,3 +58,31 @@ def test_the_agreement_test_skips_background_both_render_exactly(capsys):
     assert not agreement(a[:, None, :], b[:, None, :], alpha=0.01, floor=0.0)[0].passed
     assert agreement(a[:, None, :], b[:, None, :], alpha=0.01, floor=floor)[0].pixels == n_vol + n_bg
 
+
+def test_precision_quick_says_the_bits_where_the_error_falls_within_1_lsb(tmp_path, capsys):
+    """``rcq precision fog --quick`` printed ``{"front_to_back": 16, "back_to_front": 16} -> first buffer
+    bits with max error <= 1 LSB``, and ``rcq study --quick`` turned it into "within 1 LSB from 16 bits ...
+    agree: yes" with the report's 16: the quick run rendered the buffers at 8, 12, 16, 20 and 24 bits
+    only, so 16 was the first *tested* count, while the full run of the same scene, rate and film finds
+    13 (front to back, max 0.846 LSB at 13 bits) and 14 (back to front; 1.70 at 13, 0.846 at 14), "yes
+    (sooner)". Now every count from 8 to 24 is rendered in both modes (34 images of 64x64) and the count
+    is the one from which the maximum error stays within 1 LSB, recomputed here from fig10.csv: 13 and 14."""
+    import csv
+    import json
+
+    from rcq import cli
+    from rcq.scenes import path as scene_path
+
+    out = tmp_path / "p"
+    assert cli.main(["precision", scene_path("fog.xml"), "-o", str(out), "--quick", "-q"]) == 0
+    rows = list(csv.DictReader(open(out / "fig10.csv", encoding="utf-8")))
+    res = json.load(open(out / "precision.json", encoding="utf-8"))
+    expect = {}
+    for comp in ("front_to_back", "back_to_front"):
+        bits = [int(r["bits"]) for r in rows if r["compositing"] == comp]
+        mx = [float(r["max_lsb"]) for r in rows if r["compositing"] == comp]
+        assert bits == list(range(8, 25)), bits
+        expect[comp] = next(b for k, b in enumerate(bits) if max(mx[k:]) <= 1.0)
+    assert expect == {"front_to_back": 13, "back_to_front": 14}, expect
+    assert res["fig10"]["max_within_1_lsb_from_bits"] == expect
+    assert json.dumps(expect) in capsys.readouterr().out

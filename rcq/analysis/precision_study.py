@@ -73,7 +73,9 @@ def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict
 
     # Fig. 10: buffer bits against error, fog at the 12-bit LSB.
     fog = 2.0**-12
-    buffer_bits = [8, 12, 16, 20, 24] if quick else list(range(8, 25))
+    # Every bit count, quick or not: the first count within 1 LSB is only known where its neighbours are
+    # rendered (a grid of 8, 12, 16, ... says 16 where 13 is), and these renders are the cheap ones.
+    buffer_bits = list(range(8, 25))
     rows, curves = [], {}
     for comp in ("front_to_back", "back_to_front"):
         ref = _render(scene_path, fog, samples_per_voxel=f, compositing=comp)
@@ -88,7 +90,9 @@ def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict
         progress(f"fig. 10 ({comp}): buffer 8..24 bits, max error {mx[0]:.1f} -> {mx[-1]:.3f} LSB")
     _save_csv(put("fig10.csv"), ["compositing", "bits", "max_lsb", "mean_lsb"], rows)
     error_vs_bits_plot(curves, put("fig10_error_vs_bits.png"))
-    first_within = {c: next((b for b, m in zip(v["bits"], v["max"], strict=True) if m <= 1.0), None)
+    # From which bit count on the maximum error stays within 1 LSB (it is not monotonic: 11 bits can be
+    # worse than 10), None where the last is not.
+    first_within = {c: next((b for k, b in enumerate(v["bits"]) if all(m <= 1.0 for m in v["max"][k:])), None)
                     for c, v in curves.items()}
     results["fig10"] = {"fog_opacity": fog, "curves": curves, "max_within_1_lsb_from_bits": first_within}
 
