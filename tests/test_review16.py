@@ -86,3 +86,41 @@ def test_precision_quick_says_the_bits_where_the_error_falls_within_1_lsb(tmp_pa
     assert expect == {"front_to_back": 13, "back_to_front": 14}, expect
     assert res["fig10"]["max_within_1_lsb_from_bits"] == expect
     assert json.dumps(expect) in capsys.readouterr().out
+
+
+def test_a_full_study_kept_after_a_quick_one_shows_its_own_figures(tmp_path, monkeypatch):
+    """A user runs ``rcq study -o out`` (full: 192x192), then ``rcq study -o out --quick`` into the same
+    folder (48x48), then the full study again. The checkpoints are kept per mode, the figures are not
+    (``selfocc.png`` is the one name in both): before, the third run kept the full section ("done before,
+    kept") and wrote a page saying "Full run, images 192²" over the quick run's figure (its bytes equal
+    to the quick one's, not the first run's). Now a checkpoint holds the SHA-256 of the files its page
+    shows; a kept section whose figures were replaced is redone ("its figures were replaced"), and the
+    figure is again the full run's, byte for byte (the renders are deterministic). Checked on the
+    self-occlusion section alone (monkeypatched), the same code path as the ten sections."""
+    import hashlib
+
+    import mitsuba as mi
+
+    import rcq
+    from rcq.analysis import study
+
+    rcq.set_variant(mi.variant() or "llvm_ad_rgb")
+    monkeypatch.setattr(study, "SECTIONS", ("selfocc",))
+    out, lines = str(tmp_path / "s"), []
+
+    def fig():
+        return hashlib.sha256((tmp_path / "s" / "selfocc.png").read_bytes()).hexdigest()
+
+    study.run_study(out, quick=False, progress=lines.append)
+    full = fig()
+    study.run_study(out, quick=True, progress=lines.append)
+    quick = fig()
+    assert quick != full
+    lines.clear()
+    res = study.run_study(out, quick=False, progress=lines.append)
+    assert not res["quick"] and res["res"] == 192
+    assert fig() == full, lines
+    assert "figures were replaced" in " ".join(lines), lines
+    lines.clear()
+    study.run_study(out, quick=False, progress=lines.append)  # unchanged since: kept
+    assert "done before, kept" in " ".join(lines) and fig() == full, lines

@@ -461,6 +461,19 @@ def _claim_folder(out_dir: str, ckpt_dir: str) -> None:
                           "study's (no .sections/): the study would overwrite them; choose another folder")
 
 
+def section_files(out_dir: str, section: dict) -> dict:
+    """The SHA-256 of each file a section's page shows (its figures) and of every file in the subfolders
+    they lie in (``precision/``, ``compare/``: their tables): a kept section's files must be the ones it
+    wrote, not those of a run in the other mode into the same folder (the figures' names are shared)."""
+    from rcq.analysis.provenance import file_digest
+
+    names = {src for src, _ in section["images"]}
+    for folder in {os.path.dirname(src) for src in names} - {""}:
+        for root, _, files in os.walk(os.path.join(out_dir, folder)):
+            names |= {os.path.relpath(os.path.join(root, n), out_dir) for n in files}
+    return {n: file_digest(os.path.join(out_dir, n)) for n in sorted(names)}
+
+
 def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print,
               workers: int | None = None, scheduler: str | None = None) -> dict:
     """Run every section; a section finished before (its checkpoint in
@@ -496,16 +509,20 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
                         saved = json.load(fh)
                 except (OSError, ValueError):
                     saved = None
-            if saved is not None and saved.get("key") == key:
+            replaced = saved is not None and saved.get("key") == key and \
+                saved.get("files") != section_files(out_dir, saved["section"])
+            if saved is not None and saved.get("key") == key and not replaced:
                 done[name] = (saved["section"], saved["claims"], float(saved.get("seconds", 0.0)))
                 progress(f"[{k}/{len(SECTIONS)}] {saved['section']['title']}: done before, kept")
                 continue
-            redo = "" if saved is None else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
+            redo = "" if saved is None else " (redone: its figures were replaced, by a run in the other mode?)" \
+                if replaced else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
             yield k, name, ckpt, key, redo
 
     def store(k, name, ckpt, key, redo, section, claims, took):
         with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-            json.dump({"key": key, "seconds": took, "section": section, "claims": claims}, fh, default=float)
+            json.dump({"key": key, "seconds": took, "section": section, "claims": claims,
+                       "files": section_files(out_dir, section)}, fh, default=float)
         done[name] = (section, claims, took)
         # Reported once its checkpoint is on disk: a section announced done is never redone.
         progress(f"[{k}/{len(SECTIONS)}] {section['title']} ({took:.0f} s){redo}")
