@@ -124,3 +124,32 @@ def test_a_full_study_kept_after_a_quick_one_shows_its_own_figures(tmp_path, mon
     lines.clear()
     study.run_study(out, quick=False, progress=lines.append)  # unchanged since: kept
     assert "done before, kept" in " ".join(lines) and fig() == full, lines
+
+
+def test_a_resumed_sweep_marks_the_times_of_an_earlier_run(tmp_path, capsys):
+    """A user sweeps ``iso`` over f = 1, 2 (8x8), then again over f = 1, 2, 4 into the same folder to add
+    a rate. Before, results.json and results.csv listed the three renders alike: the times of f = 1 and 2
+    were the first run's (read back from their records, measured perhaps under other load or threads),
+    with nothing in the tables (only a progress line, "done before, kept") to tell them from the one
+    render timed now, and the contact sheet captioned them as fresh. Now each record has ``kept``: true
+    for f = 1 and 2, whose seconds equal the first run's to the digit, false for f = 4; the CSV has the
+    column, and the contact sheet says "(earlier run)" beside a kept time."""
+    import csv
+    import json
+
+    from rcq import cli
+
+    out = tmp_path / "sw"
+    base = ["sweep", "iso", "-D", "res=8", "-o", str(out), "-q", "--param"]
+    assert cli.main(base + ["samples_per_voxel=1,2"]) == 0
+    first = {r["name"]: r for r in json.load(open(out / "results.json", encoding="utf-8"))["records"]}
+    assert all(r["kept"] is False for r in first.values())
+    assert cli.main(base + ["samples_per_voxel=1,2,4"]) == 0
+    recs = {r["name"]: r for r in json.load(open(out / "results.json", encoding="utf-8"))["records"]}
+    rows = {r["samples_per_voxel"]: r for r in csv.DictReader(open(out / "results.csv", encoding="utf-8"))}
+    for name, f in (("samples_per_voxel-1", "1"), ("samples_per_voxel-2", "2")):
+        assert recs[name]["kept"] is True and recs[name]["seconds"] == first[name]["seconds"], recs[name]
+        assert rows[f]["kept"] == "True" and float(rows[f]["seconds"]) == first[name]["seconds"]
+    assert recs["samples_per_voxel-4"]["kept"] is False and rows["4"]["kept"] == "False"
+    # the per-image record on disk is what that render wrote (no 'kept' of its own)
+    assert "kept" not in json.load(open(out / "samples_per_voxel-4.json", encoding="utf-8"))

@@ -82,7 +82,8 @@ def contact_sheet(result, images: dict, path: str) -> None:
             label = f"{first_name}={fv}"
             if rest:
                 label += "\n" + ", ".join(f"{n}={v}" for (n, _), v in zip(others, rest, strict=True))
-            ax.set_title(_wrap(f"{label}\n{rec['seconds']:.3f} s", 26), fontsize=8)
+            when = " (earlier run)" if rec.get("kept") else ""  # a resumed sweep's kept image: its time then
+            ax.set_title(_wrap(f"{label}\n{rec['seconds']:.3f} s{when}", 26), fontsize=8)
             dax = axes[2 * ri + 1, ci]
             prev = (first_vals[ci - 1],) + tuple(rest) if ci > 0 else None
             if prev is not None and images[values].shape != images[prev].shape:  # a swept film size

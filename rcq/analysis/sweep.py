@@ -8,8 +8,10 @@ renders every combination and writes, into the output folder:
   first parameter (the other parameters equal), scaled so that 1/255 is
   visible;
 * ``results.json`` and ``results.csv``: per combination the render time
-  (first render, with compilation, and a second, warm one), and the maximum
-  and mean absolute difference to the previous value of the first parameter;
+  (first render, with compilation, and a second, warm one; ``kept``: true
+  where the image and its times are those of an earlier run, kept on a
+  resume), and the maximum and mean absolute difference to the previous
+  value of the first parameter;
 * with ``--reference name=value ...``: ``reference.exr`` (its record and key in
   ``reference.json``: kept on a rerun while the key matches, as the images are;
   its settings in ``results.json``) and every record's RMSE and maximum error
@@ -330,7 +332,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
                     exr, rec_path = paths[i]
                     if "img" not in out:
-                        record = records[i] = old
+                        record = records[i] = dict(old, kept=True)  # its image and times: an earlier run's
                         img = io.read_exr(exr)
                         state = "done before, kept"
                     else:
@@ -342,7 +344,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         # The record last: an image counts as done only once its record holds its key.
                         with io.atomic_path(rec_path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
                             json.dump(record, fh, indent=2)
-                        records[i] = record
+                        record = records[i] = dict(record, kept=False)
                         state = f"{warm:.3f} s (first {first:.3f} s)"
                         if old is not None:
                             state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} " \
@@ -404,7 +406,7 @@ def _write_tables(result: SweepResult, out_dir: str) -> None:
     with io.atomic_path(os.path.join(out_dir, "results.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(result.to_json(), fh, indent=2)
     names = [n for n, _ in result.params]
-    cols = names + ["seconds", "first_s", "max_abs_diff", "mean_abs_diff", "pixels_over_1_255", "diff_to",
+    cols = names + ["seconds", "first_s", "kept", "max_abs_diff", "mean_abs_diff", "pixels_over_1_255", "diff_to",
                     "rmse_vs_reference", "max_abs_vs_reference"]
     with io.atomic_path(os.path.join(out_dir, "results.csv"), ".csv") as tmp, \
              open(tmp, "w", newline="", encoding="utf-8") as fh:
