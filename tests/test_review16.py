@@ -153,3 +153,34 @@ def test_a_resumed_sweep_marks_the_times_of_an_earlier_run(tmp_path, capsys):
     assert recs["samples_per_voxel-4"]["kept"] is False and rows["4"]["kept"] == "False"
     # the per-image record on disk is what that render wrote (no 'kept' of its own)
     assert "kept" not in json.load(open(out / "samples_per_voxel-4.json", encoding="utf-8"))
+
+
+def test_the_studys_error_target_chart_times_frames_not_scene_loading(tmp_path, monkeypatch):
+    """``rcq study --quick``'s section "an error target instead of a rate" plots "seconds per frame"
+    against the max error, uniform f against error_target. Each point's time ran from before the scene
+    was loaded to after its first render: on this machine 0.24 to 0.27 s at every f from 0.5 to 8 (the
+    scene's loading, 0.05 to 0.16 s, and tracing and compiling, about 0.08 s), where a frame takes 0.004
+    s at f = 0.5 and 0.021 s at f = 8: the chart's uniform curve was flat, its times the overhead. Now the
+    scene is loaded and rendered once before the timer, the frame timed is the second render (the chart
+    and caption say "warm"; the first renders' times are kept in the numbers' first_s). Checked by making
+    each scene's loading take 0.5 s longer: before, every point's time was over 0.5 s; now none is, and
+    the errors stay those of the renders (the largest below 0.25 LSB for the target 0.25)."""
+    import time
+
+    from rcq.analysis import study
+
+    real = study.load_scene
+
+    def slow(*args, **kwargs):
+        time.sleep(0.5)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(study, "load_scene", slow)
+    s = study.Study(str(tmp_path / "st"), quick=True, progress=lambda line: None)
+    s.error_target()
+    nums = s.results["sections"]["error_target"]["numbers"]
+    seconds = [t for _, t in nums["uniform"] + nums["adaptive"]]
+    assert max(seconds) < 0.5, seconds
+    assert len(nums["first_s"]["uniform"]) == len(nums["rates"]) and len(nums["first_s"]["adaptive"]) == 3
+    assert all(e <= t for (e, _), t in zip(nums["adaptive"], nums["targets_lsb"], strict=True))
+    assert "warm" in s.results["sections"]["error_target"]["images"][0][1]

@@ -253,19 +253,29 @@ class Study:
         rates = [0.5, 1, 2, 4, 8] if self.quick else [0.5, 1, 2, 4, 8, 16]
         ref = _img("demo.xml", f=64, res=res, spp=1, shading="none")
 
-        def timed(**opts):
+        first_s = {"uniform": [], "adaptive": []}
+
+        def timed(kind, f, **options):
+            """(max error in LSB, seconds of a warm frame): the scene loaded and its kernel traced and compiled
+            by a first render (its time kept in ``first_s``), then the frame timed is the second render."""
+            scene = load_scene(_scene("demo.xml"), res=str(res), spp="1", shading="none", f=str(f))
+            if options:
+                scene.integrator().set_options(**options)
             t = time.perf_counter()
-            img = _img("demo.xml", res=res, spp=1, shading="none", **opts)
+            render(scene)
+            first_s[kind].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            img = render(scene)
             return float(np.abs(img - ref)[..., :3].max()) / lsb, time.perf_counter() - t
 
-        uniform = [timed(f=f) for f in rates]
+        uniform = [timed("uniform", f) for f in rates]
         targets = [4.0, 1.0, 0.25]
-        adaptive = [timed(f=0.5, options={"error_target": t * lsb}) for t in targets]
+        adaptive = [timed("adaptive", 0.5, error_target=t * lsb) for t in targets]
         fig, ax = plt.subplots(figsize=(5, 3.2))
         ax.loglog([max(e, 1e-3) for e, _ in uniform], [t for _, t in uniform], "o-", label="uniform f")
         ax.loglog([max(e, 1e-3) for e, _ in adaptive], [t for _, t in adaptive], "s-", label="error_target")
         ax.set_xlabel("max error against f = 64 (LSB)")
-        ax.set_ylabel("seconds per frame")
+        ax.set_ylabel("seconds per frame (warm)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
         name = "error_target.png"
@@ -275,8 +285,10 @@ class Study:
         self.section("error_target", "Beyond the report: an error target instead of a rate",
                      "Demo scene, unshaded. error_target chooses each ray's step from a bound on its "
                      "quadrature error (rcq.march.adaptive); targets 4, 1 and 0.25 LSB against uniform f.",
-                     [(name, "time against max error (first frames: compile time included)")],
-                     {"rates": rates, "uniform": uniform, "targets_lsb": targets, "adaptive": adaptive})
+                     [(name, "time against max error (warm frames: the second render of each scene; the first, "
+                             "with tracing and compiling, in first_s)")],
+                     {"rates": rates, "uniform": uniform, "targets_lsb": targets, "adaptive": adaptive,
+                      "first_s": first_s})
         met = all(e <= t for (e, _), t in zip(adaptive, targets, strict=True))
         self.claim("(beyond the report) error_target keeps the image within its target",
                    ", ".join(f"{t:g} LSB: {e:.3g}" for (e, _), t in zip(adaptive, targets, strict=True)),
