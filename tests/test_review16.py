@@ -184,3 +184,29 @@ def test_the_studys_error_target_chart_times_frames_not_scene_loading(tmp_path, 
     assert len(nums["first_s"]["uniform"]) == len(nums["rates"]) and len(nums["first_s"]["adaptive"]) == 3
     assert all(e <= t for (e, _), t in zip(nums["adaptive"], nums["targets_lsb"], strict=True))
     assert "warm" in s.results["sections"]["error_target"]["images"][0][1]
+
+
+def test_the_error_target_chart_draws_each_error_where_it_is(tmp_path, monkeypatch):
+    """The same chart drew every error as max(error, 1e-3) LSB: error_target's three points (quick run:
+    8.4e-4, 2.1e-4 and 4.9e-5 LSB for the targets 4, 1 and 0.25) all sat at 1e-3, on one vertical line,
+    the axis labelled "max error against f = 64 (LSB)". Now each point's x is its error as stored in the
+    section's numbers (read here from the drawn lines); a zero error would sit a decade below the least."""
+    import matplotlib.figure
+
+    from rcq.analysis import study
+
+    drawn = []
+    real = matplotlib.figure.Figure.savefig
+
+    def capture(fig, *args, **kwargs):
+        drawn.append([(list(line.get_xdata()), line.get_label()) for ax in fig.axes for line in ax.get_lines()])
+        return real(fig, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", capture)
+    s = study.Study(str(tmp_path / "st"), quick=True, progress=lambda line: None)
+    s.error_target()
+    nums = s.results["sections"]["error_target"]["numbers"]
+    lines = dict((label, xs) for xs, label in drawn[-1])
+    assert lines["uniform f"] == [e for e, _ in nums["uniform"]]
+    assert lines["error_target"] == [e for e, _ in nums["adaptive"]], (lines, nums["adaptive"])
+    assert min(e for e, _ in nums["adaptive"]) < 1e-3  # what the old clamp hid

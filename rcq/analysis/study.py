@@ -271,9 +271,12 @@ class Study:
         uniform = [timed("uniform", f) for f in rates]
         targets = [4.0, 1.0, 0.25]
         adaptive = [timed("adaptive", 0.5, error_target=t * lsb) for t in targets]
+        # Each error where it is (error_target's lie near 1e-4 LSB); a zero (an image equal to the reference)
+        # a decade below the least nonzero one, the only place a log axis has for it.
+        zero = min([e for e, _ in uniform + adaptive if e > 0], default=1.0) / 10
         fig, ax = plt.subplots(figsize=(5, 3.2))
-        ax.loglog([max(e, 1e-3) for e, _ in uniform], [t for _, t in uniform], "o-", label="uniform f")
-        ax.loglog([max(e, 1e-3) for e, _ in adaptive], [t for _, t in adaptive], "s-", label="error_target")
+        ax.loglog([e if e > 0 else zero for e, _ in uniform], [t for _, t in uniform], "o-", label="uniform f")
+        ax.loglog([e if e > 0 else zero for e, _ in adaptive], [t for _, t in adaptive], "s-", label="error_target")
         ax.set_xlabel("max error against f = 64 (LSB)")
         ax.set_ylabel("seconds per frame (warm)")
         ax.grid(True, which="both", alpha=0.3)
