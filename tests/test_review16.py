@@ -210,3 +210,44 @@ def test_the_error_target_chart_draws_each_error_where_it_is(tmp_path, monkeypat
     assert lines["uniform f"] == [e for e, _ in nums["uniform"]]
     assert lines["error_target"] == [e for e, _ in nums["adaptive"]], (lines, nums["adaptive"])
     assert min(e for e, _ in nums["adaptive"]) < 1e-3  # what the old clamp hid
+
+
+def test_compare_on_a_luminance_alpha_film_measures_the_luminance(tmp_path):
+    """``rcq compare`` on the absorb scene with ``<string name="pixel_format" value="luminance_alpha"/>``
+    in its film (Y and Mitsuba's alpha, 1 wherever a ray was traced): its errors took ``[..., :3]``, Y
+    *and* alpha, whose error is 0: volpath at 4 spp against raycast at f = 16 (16x16, seed 0) reported
+    RMSE 0.0862 and PSNR 21.3 dB (the peak alpha's 1), where Y alone gives 0.122 and 16.6 dB (the RMSE
+    sqrt(2) too small); the batches of the agreement test and the multiple-scattering means carried the
+    alpha as well. Now compare's metrics, its batches and precision's images take the colour channels as
+    sweep does (rcq.io.images.colour: Y of a one- or two-channel film), recomputed here from mi.render."""
+    import math
+
+    import mitsuba as mi
+
+    import rcq
+    import rcq.scenes
+    from rcq.analysis.batches import render_batches
+    from rcq.analysis.compare import metrics
+
+    rcq.set_variant(mi.variant() or "llvm_ad_rgb")
+    src = open(rcq.scenes.path("absorb.xml"), encoding="utf-8").read()
+    xml = src.replace('<film type="hdrfilm">',
+                      '<film type="hdrfilm"><string name="pixel_format" value="luminance_alpha"/>')
+    assert xml != src
+    path = tmp_path / "absorb.xml"  # beside the bundled one's data (its grid by an absolute path)
+    path.write_text(xml.replace('value="data/absorb.vol', f'value="{rcq.scenes.path("data/absorb.vol")}'),
+                    encoding="utf-8")
+    scene = mi.load_file(str(path), res="16")
+    vp = mi.load_dict({"type": "volpath", "max_depth": -1})
+    rc = mi.load_dict({"type": "raycast", "samples_per_voxel": 16.0, "termination": 0.0})
+    img = np.array(mi.render(scene, integrator=vp, spp=4, seed=0), np.float64)
+    ref = np.array(mi.render(scene, integrator=rc, spp=4, seed=0), np.float64)
+    assert img.shape[2] == 2 and np.all(img[..., 1] == 1) and np.all(ref[..., 1] == 1)
+    d = img[..., 0] - ref[..., 0]
+    rmse = math.sqrt(np.mean(d * d))
+    m = metrics(img, ref)
+    assert np.isclose(m["rmse"], rmse, rtol=1e-12), (m, rmse)
+    assert np.isclose(m["psnr_db"], 10 * math.log10(ref[..., 0].max() ** 2 / rmse**2), rtol=1e-12)
+    assert np.isclose(m["max_abs"], np.abs(d).max(), rtol=1e-12)
+    batches = render_batches(scene, vp, batches=2, spp=4, seed0=0)
+    assert batches.shape[-1] == 1 and np.array_equal(batches[0, ..., 0], img[..., 0])

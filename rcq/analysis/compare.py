@@ -107,9 +107,13 @@ def sample_bound(scene, grid) -> float:
 
 
 def metrics(img: np.ndarray, ref: np.ndarray) -> dict:
-    d = img[..., :3].astype(np.float64) - ref[..., :3]
+    """Errors of ``img`` against ``ref`` over their colour channels (:func:`rcq.io.images.colour`: R, G, B,
+    or Y of a luminance film; a film's alpha, 1 in both wherever a ray was traced, left out); PSNR with the
+    reference's peak."""
+    img, ref = io.colour(img), io.colour(ref)
+    d = img.astype(np.float64) - ref
     mse = float(np.mean(d * d))
-    peak = max(float(ref[..., :3].max()), 1e-12)
+    peak = max(float(ref.max()), 1e-12)
     out = {
         "rmse": math.sqrt(mse),
         "mean_abs": float(np.abs(d).mean()),
@@ -216,7 +220,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "env_samples=0 leaves the term out": that is the point here
             without = render_batches(scene, no_env, batches=2, spp=32, seed0=0)
-        total = float(rc[..., :3].mean())
+        total = float(rc.mean())
         result["environment_scattering"] = {
             "env_samples": probe.renderer.options.env_samples, "mean_with": total,
             "mean_without": float(without.mean()),
@@ -277,8 +281,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
 
     # 3. multiple scattering left out
     if scattering:
-        full = render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1}),
-                      spp=spp_vp * (2 if quick else 4), seed=77)[..., :3]  # RGB: an rgba film's alpha is no light
+        full = io.colour(render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1}),
+                                spp=spp_vp * (2 if quick else 4), seed=77))  # an rgba film's alpha is no light
         tick()
         single = vp.mean(axis=0)  # render_batches' RGB
         result["multiple_scattering"] = {

@@ -39,7 +39,7 @@ LSB = 1.0 / 255.0
 def _render(scene_path, fog, spp=None, **opts):
     scene = load_scene(scene_path, fog=repr(float(fog)))
     scene.integrator().set_options(**opts)
-    return render(scene, spp=spp)[..., :3].astype(np.float64)
+    return io.colour(render(scene, spp=spp)).astype(np.float64)  # a film's alpha left out
 
 
 def _save_csv(path, header, rows):
