@@ -253,19 +253,32 @@ class Study:
         rates = [0.5, 1, 2, 4, 8] if self.quick else [0.5, 1, 2, 4, 8, 16]
         ref = _img("demo.xml", f=64, res=res, spp=1, shading="none")
 
-        def timed(**opts):
+        first_s = {"uniform": [], "adaptive": []}
+
+        def timed(kind, f, **options):
+            """(max error in LSB, seconds of a warm frame): the scene loaded and its kernel traced and compiled
+            by a first render (its time kept in ``first_s``), then the frame timed is the second render."""
+            scene = load_scene(_scene("demo.xml"), res=str(res), spp="1", shading="none", f=str(f))
+            if options:
+                scene.integrator().set_options(**options)
             t = time.perf_counter()
-            img = _img("demo.xml", res=res, spp=1, shading="none", **opts)
+            render(scene)
+            first_s[kind].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            img = render(scene)
             return float(np.abs(img - ref)[..., :3].max()) / lsb, time.perf_counter() - t
 
-        uniform = [timed(f=f) for f in rates]
+        uniform = [timed("uniform", f) for f in rates]
         targets = [4.0, 1.0, 0.25]
-        adaptive = [timed(f=0.5, options={"error_target": t * lsb}) for t in targets]
+        adaptive = [timed("adaptive", 0.5, error_target=t * lsb) for t in targets]
+        # Each error where it is (error_target's lie near 1e-4 LSB); a zero (an image equal to the reference)
+        # a decade below the least nonzero one, the only place a log axis has for it.
+        zero = min([e for e, _ in uniform + adaptive if e > 0], default=1.0) / 10
         fig, ax = plt.subplots(figsize=(5, 3.2))
-        ax.loglog([max(e, 1e-3) for e, _ in uniform], [t for _, t in uniform], "o-", label="uniform f")
-        ax.loglog([max(e, 1e-3) for e, _ in adaptive], [t for _, t in adaptive], "s-", label="error_target")
+        ax.loglog([e if e > 0 else zero for e, _ in uniform], [t for _, t in uniform], "o-", label="uniform f")
+        ax.loglog([e if e > 0 else zero for e, _ in adaptive], [t for _, t in adaptive], "s-", label="error_target")
         ax.set_xlabel("max error against f = 64 (LSB)")
-        ax.set_ylabel("seconds per frame")
+        ax.set_ylabel("seconds per frame (warm)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
         name = "error_target.png"
@@ -275,8 +288,10 @@ class Study:
         self.section("error_target", "Beyond the report: an error target instead of a rate",
                      "Demo scene, unshaded. error_target chooses each ray's step from a bound on its "
                      "quadrature error (rcq.march.adaptive); targets 4, 1 and 0.25 LSB against uniform f.",
-                     [(name, "time against max error (first frames: compile time included)")],
-                     {"rates": rates, "uniform": uniform, "targets_lsb": targets, "adaptive": adaptive})
+                     [(name, "time against max error (warm frames: the second render of each scene; the first, "
+                             "with tracing and compiling, in first_s)")],
+                     {"rates": rates, "uniform": uniform, "targets_lsb": targets, "adaptive": adaptive,
+                      "first_s": first_s})
         met = all(e <= t for (e, _), t in zip(adaptive, targets, strict=True))
         self.claim("(beyond the report) error_target keeps the image within its target",
                    ", ".join(f"{t:g} LSB: {e:.3g}" for (e, _), t in zip(adaptive, targets, strict=True)),
@@ -461,6 +476,19 @@ def _claim_folder(out_dir: str, ckpt_dir: str) -> None:
                           "study's (no .sections/): the study would overwrite them; choose another folder")
 
 
+def section_files(out_dir: str, section: dict) -> dict:
+    """The SHA-256 of each file a section's page shows (its figures) and of every file in the subfolders
+    they lie in (``precision/``, ``compare/``: their tables): a kept section's files must be the ones it
+    wrote, not those of a run in the other mode into the same folder (the figures' names are shared)."""
+    from rcq.analysis.provenance import file_digest
+
+    names = {src for src, _ in section["images"]}
+    for folder in {os.path.dirname(src) for src in names} - {""}:
+        for root, _, files in os.walk(os.path.join(out_dir, folder)):
+            names |= {os.path.relpath(os.path.join(root, n), out_dir) for n in files}
+    return {n: file_digest(os.path.join(out_dir, n)) for n in sorted(names)}
+
+
 def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print,
               workers: int | None = None, scheduler: str | None = None) -> dict:
     """Run every section; a section finished before (its checkpoint in
@@ -496,16 +524,20 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
                         saved = json.load(fh)
                 except (OSError, ValueError):
                     saved = None
-            if saved is not None and saved.get("key") == key:
+            replaced = saved is not None and saved.get("key") == key and \
+                saved.get("files") != section_files(out_dir, saved["section"])
+            if saved is not None and saved.get("key") == key and not replaced:
                 done[name] = (saved["section"], saved["claims"], float(saved.get("seconds", 0.0)))
                 progress(f"[{k}/{len(SECTIONS)}] {saved['section']['title']}: done before, kept")
                 continue
-            redo = "" if saved is None else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
+            redo = "" if saved is None else " (redone: its figures were replaced, by a run in the other mode?)" \
+                if replaced else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
             yield k, name, ckpt, key, redo
 
     def store(k, name, ckpt, key, redo, section, claims, took):
         with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-            json.dump({"key": key, "seconds": took, "section": section, "claims": claims}, fh, default=float)
+            json.dump({"key": key, "seconds": took, "section": section, "claims": claims,
+                       "files": section_files(out_dir, section)}, fh, default=float)
         done[name] = (section, claims, took)
         # Reported once its checkpoint is on disk: a section announced done is never redone.
         progress(f"[{k}/{len(SECTIONS)}] {section['title']} ({took:.0f} s){redo}")
