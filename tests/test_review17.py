@@ -201,3 +201,31 @@ def test_an_opaque_voxel_stays_opaque_at_every_sampling_rate():
     expect = -np.expm1(np.log1p(-0.5) / 1e6)
     assert abs(np.array(op.correct_opacity(mi.Float([0.5]), 1e6))[0] - expect) <= 1e-6 * expect
     assert abs(op.correct_opacity_ref(np.array([0.5]), 1e6)[0] - expect) <= 1e-15
+
+
+def test_a_point_light_at_the_shaded_point_gives_no_nan():
+    """A researcher shades with a point light placed exactly at a sample (``order=pre`` on an odd grid puts
+    samples at voxel centres; a light at the box's centre meets one). Before: direction 0 * inf and
+    irradiance E / 0: NaN in the kernel and in the twin. Now the light gives that point nothing (direction
+    and irradiance 0), in both, and every other point is lit as before (E / r^2 along the unit direction)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.optics.shade import Light
+
+    light = Light("point", (0.5, 0.25, -1.0), (2.0, 3.0, 4.0))
+    xs = np.array([[0.5, 0.25, -1.0], [1.5, 0.25, -1.0], [0.5, 2.25, -1.0]])
+    L_ref, E_ref = light.at_ref(xs)
+    L, E = light.at(mi.Point3f(*(mi.Float(xs[:, i]) for i in range(3))))
+    L = np.stack([np.array(L[i]) for i in range(3)], axis=-1)
+    E = np.stack([np.array(E[i]) for i in range(3)], axis=-1)
+    dr.eval()
+    for got in (L_ref, E_ref, L, E):
+        assert np.all(np.isfinite(got))
+    np.testing.assert_array_equal(L[0], 0.0)
+    np.testing.assert_array_equal(E[0], 0.0)
+    # the others: unit directions towards the light (it lies -x at distance 1, -y at distance 2), E / r^2
+    np.testing.assert_allclose(L[1:], [[-1, 0, 0], [0, -1, 0]], atol=1e-7)
+    np.testing.assert_allclose(E[1:], [[2, 3, 4], [0.5, 0.75, 1.0]], rtol=1e-6)
+    np.testing.assert_allclose(L_ref, L, atol=1e-7)
+    np.testing.assert_allclose(E_ref, E, rtol=1e-6)

@@ -37,7 +37,8 @@ class Phong:
 @dataclass(frozen=True)
 class Light:
     """A delta light: ``kind`` 'directional' (``vector``: direction of travel)
-    or 'point' (``vector``: position), ``color``: irradiance or intensity."""
+    or 'point' (``vector``: position), ``color``: irradiance or intensity. A point light exactly at a
+    shaded point gives it nothing (its direction is undefined there, its irradiance infinite)."""
 
     kind: str
     vector: tuple
@@ -52,7 +53,9 @@ class Light:
             return dr.normalize(L), E + 0.0 * x[0]
         delta = mi.Point3f(*(op(c) for c in self.vector)) - x
         r2 = dr.squared_norm(delta)
-        return delta * dr.rsqrt(r2), E / r2
+        # a point light exactly at x lights it from no direction: nothing (0 * inf would be NaN)
+        at = r2 == 0.0
+        return dr.select(at, 0.0, delta * dr.rsqrt(r2)), dr.select(at, 0.0, E / r2)
 
     def at_ref(self, x):
         x = np.asarray(x, dtype=np.float64)
@@ -62,7 +65,9 @@ class Light:
             return np.broadcast_to(L / np.linalg.norm(L), x.shape), E
         delta = np.asarray(self.vector, dtype=np.float64) - x
         r2 = np.sum(delta * delta, axis=-1, keepdims=True)
-        return delta / np.sqrt(r2), E / r2
+        at = r2 == 0.0  # a point light exactly at x: nothing, as at()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(at, 0.0, delta / np.sqrt(r2)), np.where(at, 0.0, E / r2)
 
 
 def view_vector(view) -> "mi.Vector3f":
