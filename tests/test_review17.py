@@ -229,3 +229,20 @@ def test_a_point_light_at_the_shaded_point_gives_no_nan():
     np.testing.assert_allclose(E[1:], [[2, 3, 4], [0.5, 0.75, 1.0]], rtol=1e-6)
     np.testing.assert_allclose(L_ref, L, atol=1e-7)
     np.testing.assert_allclose(E_ref, E, rtol=1e-6)
+
+
+def test_composite_refuses_more_samples_than_its_32_bit_indices_reach():
+    """A researcher composites one long array: ``rcq.composite`` gathers colour channel ``(ray * samples + k)
+    * 3 + j`` with 32-bit indices, which wrap silently from 2^32 / 3 = 1431655765.3 samples on (review17 could
+    not allocate that many to show the wrong image). Now a call over the limit is refused before anything
+    is allocated or traced, naming the limit (a zero-stride NumPy view of 1 x 2^31 samples: no memory)."""
+    import pytest
+
+    import rcq
+    from rcq.errors import OptionError
+
+    huge = np.broadcast_to(np.zeros((1, 1)), (1, 2**31))
+    with pytest.raises(OptionError, match=r"at most 1431655765 samples in one call"):
+        rcq.composite(None, huge)
+    ok = np.broadcast_to(np.zeros((1, 1)), (1, 4))
+    assert np.isfinite(np.asarray(rcq.composite(None, ok)[1])).all()

@@ -31,6 +31,9 @@ def check_inputs(colors, alphas, background, compositing, accumulation_bits, rou
         raise OptionError(f"composite: 'alphas' must be (rays, samples) (got shape {a.shape})")
     if a.shape[0] == 0 or a.shape[1] == 0:  # (Dr.Jit's loop has no state to carry for zero lanes)
         raise OptionError(f"composite: 'alphas' needs at least one ray and one sample (got shape {a.shape})")
+    if a.size * 3 >= 2**32:  # the kernel gathers colour channel ray * samples * 3 + ...: a 32-bit index
+        raise OptionError(f"composite: at most {(2**32 - 1) // 3} samples in one call (got {a.shape[0]} rays x "
+                          f"{a.shape[1]} samples = {a.size}; 32-bit gather indices): composite the rays in batches")
     c = np.zeros(a.shape + (3,)) if colors is None else np.asarray(colors, dtype=np.float64)
     if c.shape != a.shape + (3,):
         raise OptionError(f"composite: 'colors' must be (rays, samples, 3) = {a.shape + (3,)} (got {c.shape})")
