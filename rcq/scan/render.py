@@ -222,6 +222,11 @@ def write_movie(path: str, frames: list, fps: int = 24) -> None:
         else:
             h, w = stack.shape[1:3]
             if h % 2 or w % 2:  # yuv420p needs even sizes
+                import warnings
+
+                warnings.warn(f"{os.path.basename(path)}: an MP4 (H.264, yuv420p) needs an even width and height: "
+                              f"the {w}x{h} frames are padded to {w + w % 2}x{h + h % 2} by repeating their last "
+                              "column or row (give an even --res, or a .gif, to keep the size)", stacklevel=2)
                 stack = np.pad(stack, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
             iio.imwrite(tmp, stack, extension=".mp4", plugin="FFMPEG", fps=fps, codec="libx264",
                         macro_block_size=1)

@@ -82,7 +82,11 @@ def test_orbit_to_mp4_through_the_cli(tmp_path, capsys):
 
     movie = iio.imread(str(out), plugin="FFMPEG")
     assert movie.shape[0] == 3 and movie.shape[1:3] == (24, 24)  # padded to even sizes for H.264
-    assert "kernel reused" in capsys.readouterr().out
+    said = capsys.readouterr()
+    assert "kernel reused" in said.out
+    # padded with a word (it was silent): the sizes and what keeps them
+    assert "rcq: warning: turn.mp4: an MP4 (H.264, yuv420p) needs an even width and height: the 23x23 frames " \
+           "are padded to 24x24" in said.err, said.err
 
 
 def test_a_tf_for_other_units_warns_with_both_ranges(tmp_path, capsys):
