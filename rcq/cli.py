@@ -487,7 +487,8 @@ def _add_scan_flags(p) -> None:
                    help="transfer-function preset: ct-bone, ct-soft-tissue, ct-lung, ct-angio (HU), mr-default, "
                         "mr-t2-brain, mr-t1-brain, mr-generic, auto (CT-like data: ct-bone, else mr-generic), "
                         "or a preset or TF .json file (default auto)")
-    g.add_argument("--view", default=None, choices=list(VIEWS), help="named view (default anterior)")
+    g.add_argument("--view", default=None, choices=list(VIEWS),
+                   help="named view (default anterior); --azimuth and --elevation, where given, replace its angles")
     g.add_argument("--azimuth", type=float, default=None,
                    help="degrees about the superior axis from anterior towards the patient's left")
     g.add_argument("--elevation", type=float, default=None, help="degrees towards superior, -90 to 90")
