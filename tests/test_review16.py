@@ -251,3 +251,31 @@ def test_compare_on_a_luminance_alpha_film_measures_the_luminance(tmp_path):
     assert np.isclose(m["max_abs"], np.abs(d).max(), rtol=1e-12)
     batches = render_batches(scene, vp, batches=2, spp=4, seed0=0)
     assert batches.shape[-1] == 1 and np.array_equal(batches[0, ..., 0], img[..., 0])
+
+
+def test_a_sweeps_warm_time_is_a_median_of_several_quick_renders(monkeypatch):
+    """A user sweeps at 16^2, where one warm render takes a few milliseconds: its single time was mostly noise
+    (review16 measured f = 4 faster than f = 0.5). Now quick renders are repeated, up to 5, until they took
+    0.2 s in all, and the median is the warm time; one render of 0.2 s or more is timed once, as before.
+    Here the clock is the test's: renders of 10 ms with one outlier of 90 ms give the median 10 ms, not the
+    outlier; renders of 0.3 s are rendered once after the first."""
+    from rcq.analysis import sweep
+
+    clock = {"t": 0.0}
+    durations = []
+    calls = []
+
+    def fake_render(scene, spp=None, seed=0):
+        calls.append(seed)
+        clock["t"] += durations.pop(0)
+        return np.zeros((2, 2, 3), np.float32)
+
+    monkeypatch.setattr(sweep, "render", fake_render)
+    monkeypatch.setattr(sweep.time, "perf_counter", lambda: clock["t"])
+    durations[:] = [1.0, 0.090, 0.010, 0.010, 0.010, 0.010, 99.0]  # first, then five warm (0.13 s < 0.2)
+    _, first, warm = sweep._render_twice(None, 1, 0)
+    assert len(calls) == 6 and first == 1.0 and abs(warm - 0.010) < 1e-12
+    calls.clear()
+    durations[:] = [1.0, 0.3, 99.0]
+    _, first, warm = sweep._render_twice(None, 1, 0)
+    assert len(calls) == 2 and abs(warm - 0.3) < 1e-12

@@ -8,7 +8,8 @@ renders every combination and writes, into the output folder:
   first parameter (the other parameters equal), scaled so that 1/255 is
   visible;
 * ``results.json`` and ``results.csv``: per combination the render time
-  (first render, with compilation, and a second, warm one; ``kept``: true
+  (first render, with compilation, and the median of warm ones: one for a
+  render of 0.2 s or more, up to 5 for quicker ones; ``kept``: true
   where the image and its times are those of an earlier run, kept on a
   resume), and the maximum and mean absolute difference to the previous
   value of the first parameter;
@@ -190,14 +191,24 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> Non
                           "film size (give the reference the sweep's size, or sweep the size without a reference)")
 
 
+#: the warm time is the median of warm renders repeated until they took this long in all (or WARM_MAX): one
+#: render of a large image, several of a small one, whose single time is mostly noise (review16: f = 4
+#: timed faster than f = 0.5 at 16^2)
+WARM_SECONDS = 0.2
+WARM_MAX = 5
+
+
 def _render_twice(scene, spp, seed: int):
+    """``(image, first, warm)``: the first render's time (with compilation) and the median warm one."""
     t0 = time.perf_counter()
     img = render(scene, spp=spp, seed=seed)
     first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    img = render(scene, spp=spp, seed=seed)
-    warm = time.perf_counter() - t0
-    return img, first, warm
+    times = []
+    while not times or (len(times) < WARM_MAX and sum(times) < WARM_SECONDS):
+        t0 = time.perf_counter()
+        img = render(scene, spp=spp, seed=seed)
+        times.append(time.perf_counter() - t0)
+    return img, first, float(np.median(times))
 
 
 def _sweep_outputs(out_dir: str) -> list[str]:
