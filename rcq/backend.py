@@ -22,6 +22,8 @@ from __future__ import annotations
 import glob
 import os
 import re
+import struct
+import sys
 
 from rcq.errors import BackendError
 
@@ -48,13 +50,61 @@ FIX_HINT = (
 _VERSION_RE = re.compile(r"libLLVM(?:[-.](?:so\.)?)?(\d+)")
 
 
+def elf_soname(path: str) -> str | None:
+    """The ``DT_SONAME`` of an ELF shared library (``libLLVM-15.so.1``), read from its section headers;
+    None when the file is not ELF or names none. A copy or a hard link keeps it whatever its file name."""
+    try:
+        with open(path, "rb") as fh:
+            ident = fh.read(64)
+            if len(ident) < 64 or ident[:4] != b"\x7fELF" or ident[4] not in (1, 2) or ident[5] not in (1, 2):
+                return None
+            wide, end = ident[4] == 2, "<" if ident[5] == 1 else ">"
+            shoff, shentsize, shnum = (struct.unpack_from(end + "Q", ident, 0x28)[0] if wide
+                                       else struct.unpack_from(end + "I", ident, 0x20)[0],
+                                       *struct.unpack_from(end + "HH", ident, 0x3A if wide else 0x2E))
+            sec = end + ("IIQQQQIIQQ" if wide else "IIIIIIIIII")
+            fh.seek(shoff)
+            table = fh.read(shentsize * shnum)
+            sections = [struct.unpack_from(sec, table, i * shentsize) for i in range(shnum)
+                        if (i + 1) * shentsize <= len(table)]
+            for _name, kind, _flags, _addr, offset, size, link, *_ in sections:
+                if kind != 6 or link >= len(sections):  # SHT_DYNAMIC; its sh_link: the string table
+                    continue
+                fh.seek(offset)
+                dyn = fh.read(min(size, 1 << 20))
+                entry = end + ("qQ" if wide else "iI")
+                step = struct.calcsize(entry)
+                for i in range(len(dyn) // step):
+                    tag, value = struct.unpack_from(entry, dyn, i * step)
+                    if tag == 14:  # DT_SONAME
+                        fh.seek(sections[link][4] + value)
+                        return fh.read(256).split(b"\0", 1)[0].decode("ascii", "replace")
+                    if tag == 0:
+                        break
+    except (OSError, struct.error):
+        return None
+    return None
+
+
+def is_elf(path: str) -> bool:
+    """Whether ``path`` starts as an ELF file does (a shared library on Linux)."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(4) == b"\x7fELF"
+    except OSError:
+        return False
+
+
 def llvm_version_of(path: str) -> int | None:
-    """The major version of a libLLVM file, read from its (resolved) name.
+    """The major version of a libLLVM file, read from its ELF soname, else from its (resolved) name.
 
     ``libLLVM-19.so`` -> 19, ``libLLVM.so.19.1`` -> 19, ``libLLVM-14.0.6.so.1``
-    -> 14. Returns None when no name in the symlink chain tells the version.
+    -> 14; a copy of ``libLLVM-15.so.1`` named ``libllvm.so`` -> 15 (its soname). Returns None when
+    neither a name in the symlink chain nor the soname tells the version.
     """
-    for name in (os.path.basename(path), os.path.basename(os.path.realpath(path))):
+    names = [elf_soname(path) or ""] if os.path.isfile(path) else []
+    names += [os.path.basename(path), os.path.basename(os.path.realpath(path))]
+    for name in names:
         m = _VERSION_RE.search(name)
         if m:
             return int(m.group(1))
@@ -110,6 +160,11 @@ def configure_llvm() -> str | None:
             )
             # Keep Dr.Jit from loading it and aborting later.
             os.environ["DRJIT_LIBLLVM_PATH"] = "/nonexistent/rcq-refused-old-libLLVM"
+            return None
+        if sys.platform.startswith("linux") and not is_elf(user):
+            _STATE["problem"] = (f"DRJIT_LIBLLVM_PATH={user!r} is not a shared library (no ELF header): "
+                                 "point it at a libLLVM.so, or unset it to let rcq find one. " + FIX_HINT)
+            os.environ["DRJIT_LIBLLVM_PATH"] = "/nonexistent/rcq-refused-non-library"
             return None
         return user
     path, rejected = find_libllvm()

@@ -1,0 +1,62 @@
+r"""A new user's review of rcq in their own environment: what libLLVM, variant, home folder, scene folder,
+locale and way of starting it they have. Each test runs the installed ``rcq`` in a subprocess with a
+changed environment (outside the checkout); its docstring says what the user did, what happened before
+and what happens now."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+RCQ = os.path.join(os.path.dirname(sys.executable), "rcq")
+LLVM15 = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"
+
+
+def _rcq(args, tmp_path, cwd=None, **env):
+    """``rcq ARGS`` with ``env`` changed (a value None: unset), from ``cwd`` (default ``tmp_path``)."""
+    e = dict(os.environ)
+    for k, v in env.items():
+        if v is None:
+            e.pop(k, None)
+        else:
+            e[k] = v
+    return subprocess.run([RCQ, *args], capture_output=True, env=e, cwd=cwd or tmp_path, timeout=120)
+
+
+def _last_line(proc) -> str:
+    return proc.stderr.decode("utf-8", "replace").strip().splitlines()[-1]
+
+
+@pytest.mark.skipif(not os.path.isfile(LLVM15), reason="needs Debian's libLLVM 15")
+def test_a_renamed_copy_of_libllvm_15_is_refused_by_its_soname(tmp_path):
+    r"""A user copies the system's libLLVM to a folder of their own under a plain name, ``cp
+    libLLVM-15.so.1 ~/lib/libllvm.so``, and sets ``DRJIT_LIBLLVM_PATH=~/lib/libllvm.so``. Before: the
+    name tells no version, so rcq let Dr.Jit load it, and the first kernel aborted the process (LLVM
+    ERROR: Cannot select ... fminimum; exit status 134, SIGABRT, a page of LLVM's dump). Now rcq reads
+    the version from the library's ELF soname (libLLVM-15.so.1) and refuses it in one line, exit 2."""
+    lib = tmp_path / "libllvm.so"
+    shutil.copyfile(LLVM15, lib)
+    proc = _rcq(["render", "demo", "-D", "res=8", "-D", "spp=1", "-o", str(tmp_path / "x.exr")], tmp_path,
+                DRJIT_LIBLLVM_PATH=str(lib), RCQ_SCENES=str(tmp_path / "scenes"))
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    line = _last_line(proc)
+    assert line.startswith("rcq: error: ") and "is libLLVM 15" in line and "apt-get install libllvm19" in line
+
+
+def test_a_libllvm_path_that_is_no_library_is_named(tmp_path):
+    r"""A user sets ``DRJIT_LIBLLVM_PATH`` to a file that is not a shared library (a text file, a
+    linker script, a download that failed). Before: ``rcq: error: could not start variant 'llvm_ad_rgb':
+    ... the LLVM shared library ("libLLVM.so") could not be found! Set the DRJIT_LIBLLVM_PATH environment
+    variable ...``: it told the user to set the variable they had set. Now: ``DRJIT_LIBLLVM_PATH='...'
+    is not a shared library (no ELF header)``, what to do, exit 2."""
+    lib = tmp_path / "libLLVM.so"
+    lib.write_text("INPUT(libLLVM.so.19.1)\n")
+    proc = _rcq(["render", "demo", "-o", str(tmp_path / "x.exr")], tmp_path, DRJIT_LIBLLVM_PATH=str(lib),
+                RCQ_SCENES=str(tmp_path / "scenes"))
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    line = _last_line(proc)
+    assert line.startswith(f"rcq: error: DRJIT_LIBLLVM_PATH={str(lib)!r} is not a shared library"), line
