@@ -68,6 +68,17 @@ def default_dir() -> str:
     return os.path.join(os.path.abspath(cache), "rcq", f"scenes-{key()}")
 
 
+def _default_unwritable(folder: str, exc: OSError) -> SceneError:
+    """The error for a default scene folder (:func:`default_dir`) that cannot be made or written: what
+    set it and what to do (not the ``-o`` of the command, which it is not)."""
+    origin = ("$RCQ_SCENES" if os.environ.get("RCQ_SCENES") else
+              "$XDG_CACHE_HOME" if os.environ.get("XDG_CACHE_HOME") else "$HOME")
+    where = f"{exc.filename!r}: {exc.strerror}" if exc.filename else str(exc)
+    return SceneError(f"cannot write the bundled scenes' folder {folder!r} (from {origin}): {where}; set "
+                      "RCQ_SCENES to a writable folder, or write the scenes with `rcq scenes -o DIR` and give "
+                      "DIR/<scene>.xml")
+
+
 def grids_of(name: str) -> list[str]:
     """The grids (``demo``, ...) a bundled scene names as ``data/<grid>.vol``."""
     return sorted(set(_DATA_REF.findall(_bundled()[name].decode())))
@@ -168,7 +179,12 @@ def materialise(out_dir: str | None = None, *, quiet: bool = False) -> str:
     from rcq.scenes.generate import GRIDS
 
     folder = os.path.abspath(out_dir or default_dir())
-    _ensure(folder, list(GRIDS), skip_missing=True, quiet=quiet)
+    try:
+        _ensure(folder, list(GRIDS), skip_missing=True, quiet=quiet)
+    except OSError as exc:
+        if out_dir:
+            raise
+        raise _default_unwritable(folder, exc) from exc
     return folder
 
 
@@ -195,5 +211,10 @@ def path(name: str, out_dir: str | None = None) -> str:
         if name not in bundled:
             raise SceneError(f"no bundled scene {name!r}; scenes: {', '.join(n[:-4] for n in bundled)}")
         grids = grids_of(name)
-    _ensure(folder, grids, skip_missing=False, quiet=True)
+    try:
+        _ensure(folder, grids, skip_missing=False, quiet=True)
+    except OSError as exc:
+        if out_dir:
+            raise
+        raise _default_unwritable(folder, exc) from exc
     return os.path.join(folder, name)

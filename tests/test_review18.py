@@ -60,3 +60,24 @@ def test_a_libllvm_path_that_is_no_library_is_named(tmp_path):
     assert proc.returncode == 2, proc.stderr[-2000:]
     line = _last_line(proc)
     assert line.startswith(f"rcq: error: DRJIT_LIBLLVM_PATH={str(lib)!r} is not a shared library"), line
+
+
+@pytest.mark.parametrize("where", ["HOME", "XDG_CACHE_HOME", "RCQ_SCENES"])
+def test_an_unwritable_scene_folder_says_which_variable_to_change(tmp_path, where):
+    r"""A user whose home is not a writable folder (a service account's HOME, a container's, here a
+    file) renders a bundled scene, ``rcq render demo -o out/x.exr``; or points ``XDG_CACHE_HOME`` or
+    ``RCQ_SCENES`` at a file. Before: ``rcq: error: cannot make the output folder '.../.cache': a file of
+    that name ... is in the way; give -o another path``: -o was fine, and changing it changed nothing.
+    Now: the scenes' folder is named with the variable it came from and what to do (set RCQ_SCENES to a
+    writable folder, or ``rcq scenes -o DIR``); exit 2, nothing written."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder\n")
+    env = {"HOME": str(tmp_path), "XDG_CACHE_HOME": None, "RCQ_SCENES": None}
+    env[where] = str(blocker)
+    proc = _rcq(["render", "demo", "-D", "res=8", "-D", "spp=1", "-o", str(tmp_path / "out" / "x.exr")],
+                tmp_path, **env)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    line = _last_line(proc)
+    assert line.startswith("rcq: error: cannot write the bundled scenes' folder"), line
+    assert f"(from ${where})" in line and "set RCQ_SCENES to a writable folder" in line and "-o another" not in line
+    assert not (tmp_path / "out").exists()
