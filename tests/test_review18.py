@@ -81,3 +81,14 @@ def test_an_unwritable_scene_folder_says_which_variable_to_change(tmp_path, wher
     assert line.startswith("rcq: error: cannot write the bundled scenes' folder"), line
     assert f"(from ${where})" in line and "set RCQ_SCENES to a writable folder" in line and "-o another" not in line
     assert not (tmp_path / "out").exists()
+
+
+def test_python_dash_m_rcq_runs_the_command(tmp_path):
+    r"""A user whose venv's ``bin/`` is not on PATH (or who wants the interpreter explicit) runs ``python -m
+    rcq render demo -o x.png``, as for ``python -m pip``. Before: ``No module named rcq.__main__; 'rcq' is a
+    package and cannot be directly executed``, exit 1. Now it is the ``rcq`` command: the image is written."""
+    proc = subprocess.run([sys.executable, "-m", "rcq", "render", "demo", "-D", "res=8", "-D", "spp=1", "-o",
+                           str(tmp_path / "x.png")], capture_output=True, text=True, cwd=tmp_path, timeout=120,
+                          env=dict(os.environ, RCQ_SCENES=str(tmp_path / "scenes")))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "x.png").is_file()
