@@ -530,8 +530,22 @@ def _cluster(p) -> None:
                         "Kubernetes); its workers need rcq and the scene files at the same paths")
 
 
+def _versions() -> str:
+    """``rcq 0.1.0 (mitsuba 3.9.1, drjit 1.5.0)``: the installed distributions' versions, for a bug report."""
+    from importlib import metadata
+
+    def version(dist):
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    return f"rcq {version('rcq')} (mitsuba {version('mitsuba')}, drjit {version('drjit')})"
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="rcq", description="Volume ray casting for Mitsuba 3 (rcq).")
+    ap.add_argument("--version", action="version", version=_versions())
     sub = ap.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")

@@ -92,3 +92,15 @@ def test_python_dash_m_rcq_runs_the_command(tmp_path):
                           env=dict(os.environ, RCQ_SCENES=str(tmp_path / "scenes")))
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert (tmp_path / "x.png").is_file()
+
+
+def test_rcq_version_names_rcq_mitsuba_and_drjit(tmp_path):
+    r"""A user filing a bug report runs ``rcq --version``. Before: ``rcq: error: the following arguments are
+    required: command``, exit 2 (no version flag). Now one line, ``rcq 0.1.0 (mitsuba 3.9.1, drjit 1.5.0)``
+    (the installed distributions' versions), exit 0."""
+    from importlib import metadata
+
+    proc = _rcq(["--version"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.decode().strip() == (f"rcq {metadata.version('rcq')} (mitsuba {metadata.version('mitsuba')}, "
+                                            f"drjit {metadata.version('drjit')})")
