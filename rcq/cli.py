@@ -686,6 +686,11 @@ def main(argv=None) -> int:
             args = build_parser().parse_args(argv)
         except SystemExit as exc:  # usage errors (one line, printed) and --help
             return exc.code if isinstance(exc.code, int) else 2
+        from rcq.errors import OptionError, not_utf8
+
+        for arg in sys.argv[1:] if argv is None else argv:  # Mitsuba's and OpenEXR's file names are UTF-8
+            if not_utf8(arg, "argument"):
+                raise OptionError(not_utf8(arg, "argument"))
         import warnings
 
         with warnings.catch_warnings(), _threads_kept():  # both restored after the command

@@ -2,6 +2,7 @@
 
 import json
 import os
+import sys
 
 
 class RcqError(Exception):
@@ -50,3 +51,22 @@ def read_json(path: str, what: str):
             return json.load(fh)
     except json.JSONDecodeError as exc:
         raise OptionError(f"{what} {path!r} is not valid JSON: {exc}") from None
+
+
+def not_utf8(text: str, what: str) -> str | None:
+    """Why ``text`` (a file name from the command line or the environment, decoded by Python with
+    ``surrogateescape``) cannot reach Mitsuba, which takes UTF-8 strings only, and what to do; None when it
+    can. ``what`` names it (``"argument"``, ``"RCQ_SCENES"``)."""
+    try:
+        text.encode("utf-8")
+        return None
+    except UnicodeEncodeError:
+        pass
+    raw = os.fsencode(text)
+    try:
+        raw.decode("utf-8")
+    except UnicodeDecodeError:  # the bytes themselves: a name written in another encoding (Latin-1, ...)
+        return (f"{what} {raw!r} is not valid UTF-8 (a name in another encoding): Mitsuba takes UTF-8 file names "
+                "only; rename the file or folder (e.g. `convmv -f latin1 -t utf8 --notest NAME`)")
+    return (f"{what} {raw.decode('utf-8')!r} is UTF-8 but the locale ({sys.getfilesystemencoding()}) is not: run "
+            "under a UTF-8 locale (LANG=C.UTF-8) or with PYTHONUTF8=1")

@@ -62,10 +62,16 @@ def key() -> str:
 
 def default_dir() -> str:
     """``$RCQ_SCENES``, else ``$XDG_CACHE_HOME/rcq/scenes-<key>`` (``~/.cache`` when unset)."""
+    from rcq.errors import not_utf8
+
     if os.environ.get("RCQ_SCENES"):
-        return os.path.abspath(os.path.expanduser(os.environ["RCQ_SCENES"]))
-    cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(os.path.abspath(cache), "rcq", f"scenes-{key()}")
+        folder = os.path.abspath(os.path.expanduser(os.environ["RCQ_SCENES"]))
+    else:
+        cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        folder = os.path.join(os.path.abspath(cache), "rcq", f"scenes-{key()}")
+    if not_utf8(folder, "the bundled scenes' folder"):  # Mitsuba would refuse the scene's path with a type error
+        raise SceneError(not_utf8(folder, "the bundled scenes' folder") + ", or set RCQ_SCENES to another folder")
+    return folder
 
 
 def _default_unwritable(folder: str, exc: OSError) -> SceneError:

@@ -104,3 +104,31 @@ def test_rcq_version_names_rcq_mitsuba_and_drjit(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.decode().strip() == (f"rcq {metadata.version('rcq')} (mitsuba {metadata.version('mitsuba')}, "
                                             f"drjit {metadata.version('drjit')})")
+
+
+def test_a_file_name_mitsuba_cannot_take_is_refused_with_what_to_do(tmp_path):
+    r"""A user renders a scene from a folder named in Latin-1 (``caf\xe9/``, copied from an old machine),
+    writes into one, and, under ``LC_ALL=C`` with Python's UTF-8 mode off (``PYTHONUTF8=0``, as some
+    job schedulers run), renders a scene in a UTF-8 folder ``\u00fcn\u00ef/``. Before: ``rcq: error:
+    load_file(): incompatible function arguments ...`` (Mitsuba's binding refuses a string that is not
+    UTF-8) and ``rcq: error: use write(path: str) for filesystem output; pass e.g. io.BytesIO ...``
+    (OpenEXR's). Now, before anything is loaded: the name's bytes and what to do (rename it; or a UTF-8
+    locale, PYTHONUTF8=1), exit 2."""
+    scenes = _rcq(["scenes", "-o", str(tmp_path / "cafe")], tmp_path)
+    assert scenes.returncode == 0, scenes.stderr[-2000:]
+    src = os.path.join(os.fsencode(tmp_path), b"caf\xe9")
+    os.rename(os.fsencode(tmp_path / "cafe"), src)
+    latin = os.fsdecode(src)
+    for args in ([os.path.join(latin, "demo.xml"), "-o", str(tmp_path / "x.exr")],
+                 ["demo", "-o", os.path.join(latin, "x.exr")]):
+        proc = _rcq(["render", *args, "-D", "res=8", "-D", "spp=1"], tmp_path, RCQ_SCENES=str(tmp_path / "s"))
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        line = _last_line(proc)
+        assert line.startswith("rcq: error: argument b'") and "is not valid UTF-8" in line and "rename" in line, line
+    utf = tmp_path / "\u00fcn\u00ef"
+    shutil.copytree(latin, utf)
+    proc = _rcq(["render", str(utf / "demo.xml"), "-D", "res=8", "-D", "spp=1", "-o", str(tmp_path / "y.exr")],
+                tmp_path, LC_ALL="C", LANG="C", PYTHONUTF8="0", PYTHONCOERCECLOCALE="0")
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "is UTF-8 but the locale (ascii) is not" in _last_line(proc) and "LANG=C.UTF-8" in _last_line(proc)
+    assert not (tmp_path / "x.exr").exists() and not (tmp_path / "y.exr").exists()
