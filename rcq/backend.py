@@ -199,15 +199,18 @@ def set_variant(variant: str | None = None) -> str:
     """
     import mitsuba as mi
 
+    # a variant set in the environment (a shell's profile, a job script) is named as such: the user may not
+    # remember it, and unsetting it or --variant is the fix
+    origin = " (from $RCQ_VARIANT: unset it or give --variant)" if not variant and os.environ.get("RCQ_VARIANT") else ""
     variant = variant or os.environ.get("RCQ_VARIANT") or DEFAULT_VARIANT
     if variant not in mi.variants():
         raise BackendError(
-            f"variant {variant!r} is not in this Mitsuba build; available: "
+            f"variant {variant!r}{origin} is not in this Mitsuba build; available: "
             + ", ".join(v for v in mi.variants() if v.startswith(SUPPORTED_PREFIXES))
         )
     if not variant.startswith(SUPPORTED_PREFIXES):
         raise BackendError(
-            f"variant {variant!r} is not a JIT variant; raycast needs llvm_* or cuda_* "
+            f"variant {variant!r}{origin} is not a JIT variant; raycast needs llvm_* or cuda_* "
             f"(e.g. {DEFAULT_VARIANT})"
         )
     if variant.startswith("llvm_"):
@@ -216,9 +219,9 @@ def set_variant(variant: str | None = None) -> str:
         mi.set_variant(variant)
     except Exception as exc:  # Dr.Jit raises ImportError/RuntimeError here
         hint = FIX_HINT if variant.startswith("llvm_") else (
-            "the CUDA backend needs an NVIDIA GPU and driver; use llvm_ad_rgb on a CPU"
+            "The CUDA backend needs an NVIDIA GPU and driver; use llvm_ad_rgb on a CPU"
         )
-        raise BackendError(f"could not start variant {variant!r}: {exc}. {hint}") from exc
+        raise BackendError(f"could not start variant {variant!r}{origin}: {str(exc).rstrip('. ')}. {hint}") from exc
     return variant
 
 

@@ -513,7 +513,7 @@ def _positive(text: str) -> int:
 
 def _common(p) -> None:
     """Options of every sub-command that renders."""
-    p.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    p.add_argument("--variant", default=None, help="Mitsuba variant (default: $RCQ_VARIANT, else llvm_ad_rgb)")
     p.add_argument("-t", "--threads", type=_positive, default=None, metavar="N",
                    help="render threads, as Mitsuba's -t (default: one per core)")
     p.add_argument("-q", "--quiet", action="store_true",

@@ -132,3 +132,25 @@ def test_a_file_name_mitsuba_cannot_take_is_refused_with_what_to_do(tmp_path):
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "is UTF-8 but the locale (ascii) is not" in _last_line(proc) and "LANG=C.UTF-8" in _last_line(proc)
     assert not (tmp_path / "x.exr").exists() and not (tmp_path / "y.exr").exists()
+
+
+@pytest.mark.parametrize("value", ["nonsense", "scalar_rgb", "cuda_ad_rgb"])
+def test_a_variant_from_the_environment_is_named_as_such(tmp_path, value):
+    r"""A user who once put ``export RCQ_VARIANT=...`` in a profile (a typo, ``scalar_rgb``, or
+    ``cuda_ad_rgb`` from a GPU machine) runs ``rcq render demo -o x.exr`` without ``--variant`` on a CPU
+    machine. Before: ``rcq: error: variant 'nonsense' is not in this Mitsuba build ...`` with nothing
+    saying where the variant came from (``--variant``'s help said the default was llvm_ad_rgb, and the
+    README named no RCQ_VARIANT); the CUDA case ended in Dr.Jit's ``... initialize this backend.. the
+    CUDA backend ...``. Now each says ``(from $RCQ_VARIANT: unset it or give --variant)``, one line, exit
+    2; and ``--variant llvm_ad_rgb`` renders."""
+    args = ["render", "demo", "-D", "res=8", "-D", "spp=1", "-o", str(tmp_path / "x.exr")]
+    proc = _rcq(args, tmp_path, RCQ_VARIANT=value, RCQ_SCENES=str(tmp_path / "scenes"))
+    if value.startswith("cuda") and proc.returncode == 0:
+        pytest.skip("this machine has a CUDA GPU")
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    line = _last_line(proc)
+    assert line.startswith(f"rcq: error: could not start variant {value!r} (from $RCQ_VARIANT" if value.startswith(
+        "cuda") else f"rcq: error: variant {value!r} (from $RCQ_VARIANT: unset it or give --variant)"), line
+    assert ".." not in line and len(proc.stderr.decode().strip().splitlines()) == 1, proc.stderr
+    proc = _rcq([*args, "--variant", "llvm_ad_rgb"], tmp_path, RCQ_VARIANT=value, RCQ_SCENES=str(tmp_path / "scenes"))
+    assert proc.returncode == 0, proc.stderr[-2000:]
