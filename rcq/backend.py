@@ -166,6 +166,12 @@ def configure_llvm() -> str | None:
                                  "point it at a libLLVM.so, or unset it to let rcq find one. " + FIX_HINT)
             os.environ["DRJIT_LIBLLVM_PATH"] = "/nonexistent/rcq-refused-non-library"
             return None
+        soname = elf_soname(user)
+        if soname and not soname.lower().startswith("libllvm"):
+            _STATE["problem"] = (f"DRJIT_LIBLLVM_PATH={user!r} is {soname}, not libLLVM: point it at a "
+                                 "libLLVM.so, or unset it to let rcq find one. " + FIX_HINT)
+            os.environ["DRJIT_LIBLLVM_PATH"] = "/nonexistent/rcq-refused-non-libLLVM"
+            return None
         return user
     path, rejected = find_libllvm()
     if path is None:

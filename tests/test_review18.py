@@ -154,3 +154,20 @@ def test_a_variant_from_the_environment_is_named_as_such(tmp_path, value):
     assert ".." not in line and len(proc.stderr.decode().strip().splitlines()) == 1, proc.stderr
     proc = _rcq([*args, "--variant", "llvm_ad_rgb"], tmp_path, RCQ_VARIANT=value, RCQ_SCENES=str(tmp_path / "scenes"))
     assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_a_libllvm_path_at_another_library_is_named(tmp_path):
+    r"""A user sets ``DRJIT_LIBLLVM_PATH`` to a shared library that is not libLLVM (a slip of the shell's
+    completion: ``libLTO.so``, ``libclang.so``; here the C library). Before: Dr.Jit loaded it, printed
+    ``detected LLVM version lacks core API``, and rcq ended in ``the LLVM shared library ("libLLVM.so")
+    could not be found! Set the DRJIT_LIBLLVM_PATH environment variable ...``. Now, from its ELF soname,
+    before Dr.Jit loads it: ``DRJIT_LIBLLVM_PATH='...' is libc.so.6, not libLLVM``, exit 2."""
+    import glob
+
+    libc = next(iter(sorted(glob.glob("/usr/lib/x86_64-linux-gnu/libc.so.6") + glob.glob("/lib*/libc.so.6"))), None)
+    if libc is None:
+        pytest.skip("no libc.so.6 here")
+    proc = _rcq(["render", "demo", "-o", str(tmp_path / "x.exr")], tmp_path, DRJIT_LIBLLVM_PATH=libc,
+                RCQ_SCENES=str(tmp_path / "scenes"))
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert _last_line(proc).startswith(f"rcq: error: DRJIT_LIBLLVM_PATH={libc!r} is libc.so.6, not libLLVM")
