@@ -12,10 +12,18 @@ if _util.find_spec("rcq.plugins") is None or _util.find_spec("rcq.scenes") is No
     # plugins/ and scenes/ become rcq.plugins and rcq.scenes only when installed
     # (pyproject.toml maps them); importing this folder from a bare checkout
     # would otherwise fail later, at the first set_variant, with a libLLVM hint.
+    _checkout = _os.path.dirname(__path__[0])
+    _on_path = [p for p in _os.environ.get("PYTHONPATH", "").split(_os.pathsep)
+                if p and _os.path.realpath(p) == _os.path.realpath(_checkout)]
+    # name="rcq": `python -m rcq` then says this in one line instead of a traceback (runpy reports an
+    # ImportError of the package it was asked for, and re-raises any other)
     raise ImportError(
-        f"rcq is not installed: {_os.path.dirname(__path__[0])} is a source checkout whose plugins/ and scenes/ "
+        f"rcq is not installed: {_checkout} is a source checkout whose plugins/ and scenes/ "
         "exist as rcq.plugins and rcq.scenes only once installed; run `pip install -e .` (to edit) "
-        "or `pip install .` in the checkout, or start Python outside the checkout to use an installed rcq"
+        "or `pip install .` in the checkout, or "
+        + ("take the checkout off PYTHONPATH (it hides an installed rcq)" if _on_path else
+           "start Python outside the checkout to use an installed rcq"),
+        name="rcq",
     )
 
 from rcq import backend as _backend  # noqa: E402

@@ -171,3 +171,21 @@ def test_a_libllvm_path_at_another_library_is_named(tmp_path):
                 RCQ_SCENES=str(tmp_path / "scenes"))
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert _last_line(proc).startswith(f"rcq: error: DRJIT_LIBLLVM_PATH={libc!r} is libc.so.6, not libLLVM")
+
+
+def test_a_checkout_on_pythonpath_says_so_in_one_line(tmp_path):
+    r"""A user with rcq installed as a wheel puts its source checkout on ``PYTHONPATH`` (to try an edit)
+    and runs ``python -m rcq render demo -o x.exr``. The checkout's rcq/ hides the installed one, and has
+    no rcq.plugins. Before: a traceback ending in ``ImportError: rcq is not installed: ... or start Python
+    outside the checkout``, advice that changes nothing while PYTHONPATH names it. Now one line (Python's
+    ``Error while finding module specification for 'rcq.__main__' (ImportError: ...)``) that says to take
+    the checkout off PYTHONPATH (or install it). ``-S`` keeps this test's editable install, whose finder
+    precedes PYTHONPATH, out of the way."""
+    checkout = tmp_path / "checkout"
+    shutil.copytree(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "rcq"),
+                    checkout / "rcq", ignore=shutil.ignore_patterns("__pycache__"))
+    proc = subprocess.run([sys.executable, "-S", "-m", "rcq", "render", "demo", "-o", "x.exr"], capture_output=True,
+                          text=True, cwd=tmp_path, timeout=60, env=dict(os.environ, PYTHONPATH=str(checkout)))
+    assert proc.returncode != 0
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "rcq is not installed" in proc.stderr and "take the checkout off PYTHONPATH" in proc.stderr, proc.stderr
