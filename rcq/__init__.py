@@ -30,7 +30,8 @@ from rcq import backend as _backend  # noqa: E402
 
 _backend.configure_llvm()
 
-import mitsuba as _mi  # noqa: E402  (must follow configure_llvm)
+with _backend.quiet_llvm_init():  # Dr.Jit's lines about the library rcq already refused (a path of rcq's own)
+    import mitsuba as _mi  # noqa: E402  (must follow configure_llvm)
 
 from rcq.errors import BackendError, OptionError, RcqError, SceneError  # noqa: E402
 from rcq.optics.composite.api import composite  # noqa: E402

@@ -19,6 +19,7 @@ has to be set before Dr.Jit initialises its LLVM backend.
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import os
 import re
@@ -183,6 +184,33 @@ def configure_llvm() -> str | None:
         return None
     os.environ["DRJIT_LIBLLVM_PATH"] = path
     return path
+
+
+@contextlib.contextmanager
+def quiet_llvm_init():
+    """Around the first ``import mitsuba``: when :func:`configure_llvm` refused the libLLVM (and pointed
+    ``DRJIT_LIBLLVM_PATH`` at a path that is not there), Dr.Jit's LLVM initialisation prints two lines
+    about that made-up path (``jit_find_library(): Unable to load "/nonexistent/rcq-..."``) on the
+    process's stderr: they go to /dev/null, and :func:`check_llvm`'s one line says what is wrong. With a
+    usable libLLVM, or Dr.Jit already initialised, stderr is left alone."""
+    import sys
+
+    if not _STATE["problem"] or "drjit" in sys.modules:
+        yield
+        return
+    try:
+        sys.stderr.flush()
+        saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    except (OSError, ValueError, AttributeError):  # no fd 2 (a service without stderr)
+        yield
+        return
+    os.dup2(null, 2)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
 
 
 def check_llvm() -> None:

@@ -189,3 +189,19 @@ def test_a_checkout_on_pythonpath_says_so_in_one_line(tmp_path):
     assert proc.returncode != 0
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert "rcq is not installed" in proc.stderr and "take the checkout off PYTHONPATH" in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("lib", ["/nonexistent/libLLVM.so.19", LLVM15])
+def test_a_refused_libllvm_gives_one_line_without_drjits_about_a_made_up_path(tmp_path, lib):
+    r"""A user's ``DRJIT_LIBLLVM_PATH`` names a missing file, or libLLVM 15. Before: rcq's one line came
+    after two of Dr.Jit's, ``jit_find_library(): Unable to load "/nonexistent/rcq-refused-old-libLLVM":
+    ...`` and ``jitc_llvm_init(): LLVM API initialization failed ..``, naming a path the user never gave
+    (rcq's own, set to keep Dr.Jit from loading 15 and aborting). Now stderr is rcq's one line alone."""
+    if not os.path.exists(lib) and "nonexistent" not in lib:
+        pytest.skip(f"no {lib}")
+    proc = _rcq(["render", "demo", "-o", str(tmp_path / "x.exr")], tmp_path, DRJIT_LIBLLVM_PATH=lib,
+                RCQ_SCENES=str(tmp_path / "scenes"))
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    err = proc.stderr.decode().strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"rcq: error: DRJIT_LIBLLVM_PATH={lib!r} is "), err
+    assert "nonexistent/rcq-" not in proc.stderr.decode()
