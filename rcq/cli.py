@@ -700,6 +700,10 @@ def main(argv=None) -> int:
         raise
     except KeyboardInterrupt as exc:
         return _say_interrupted(exc)
+    except BrokenPipeError:  # stdout's reader went (`rcq sweep ... | head -1`): stop quietly, as `ls | head` does
+        with contextlib.suppress(OSError):  # and no second BrokenPipeError when Python flushes stdout at exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, a shell's status for a writer its pipe's reader left
     except Exception as exc:  # one clear line instead of a traceback
         if _interruption(exc) is not None:  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
             return _say_interrupted(_interruption(exc))

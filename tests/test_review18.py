@@ -205,3 +205,20 @@ def test_a_refused_libllvm_gives_one_line_without_drjits_about_a_made_up_path(tm
     err = proc.stderr.decode().strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"rcq: error: DRJIT_LIBLLVM_PATH={lib!r} is "), err
     assert "nonexistent/rcq-" not in proc.stderr.decode()
+
+
+def test_a_sweep_piped_into_head_stops_quietly(tmp_path):
+    r"""A user looks at the start of a sweep's log, ``rcq sweep demo --param f=1,2,4,8 ... | head -1``. Before:
+    when ``head`` left, the next line raised BrokenPipeError and rcq said ``rcq: error: [Errno 32] Broken
+    pipe``, exit 2, as if the input were bad. Now it stops without a word, exit 141 (128 + SIGPIPE, what a
+    shell reports for ``yes | head``); the renders done are kept (a rerun resumes). (24 renders: the sweep
+    is still printing when the pipe closes.)"""
+    e = dict(os.environ, RCQ_SCENES=str(tmp_path / "scenes"))
+    values = ",".join(map(str, range(1, 25)))
+    p = subprocess.Popen([RCQ, "sweep", "demo", "--param", f"f={values}", "-D", "res=8", "-D", "spp=1", "-o",
+                          str(tmp_path / "sw")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path, env=e)
+    first = p.stdout.readline()
+    p.stdout.close()  # head -1 leaves
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 141, err
+    assert first.startswith(b"[1/24] f-1: ") and err.strip() == "", err
