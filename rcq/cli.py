@@ -118,7 +118,13 @@ def _scene_file(arg: str) -> str:
     import rcq.scenes
 
     if arg in rcq.scenes.names() or f"{arg}.xml" in rcq.scenes.names():
-        return rcq.scenes.path(arg)
+        path = rcq.scenes.path(arg)
+        name = os.path.basename(path)
+        with open(path, "rb") as fh:
+            if fh.read() != rcq.scenes._bundled()[name]:  # kept by rcq.scenes: an edit, or another rcq's copy
+                _warn(f"{path} differs from the bundled {name} (edited, or written by another version of rcq "
+                      f"into $RCQ_SCENES): rendering that copy; delete it for the bundled one")
+        return path
     from rcq.errors import SceneError
 
     bundled = ", ".join(n[:-4] for n in rcq.scenes.names())

@@ -222,3 +222,26 @@ def test_a_sweep_piped_into_head_stops_quietly(tmp_path):
     err = p.stderr.read().decode()
     assert p.wait(timeout=120) == 141, err
     assert first.startswith(b"[1/24] f-1: ") and err.strip() == "", err
+
+
+def test_a_bundled_name_whose_copy_differs_says_so(tmp_path):
+    r"""A user points ``RCQ_SCENES`` at a folder written by an older rcq (its demo.xml another version's:
+    here its film 16 pixels wide instead of 512) and runs ``rcq render demo -o x.exr``. Before: the old copy
+    was rendered without a word (rcq.scenes keeps a copy that differs, as it keeps a user's edit, and says
+    so only in ``rcq scenes``): a 16x16 image the user took for the bundled scene. Now the same render
+    comes with one warning naming the copy and what to do (delete it for the bundled one); a copy equal
+    to the bundled file renders without one."""
+    folder = tmp_path / "old"
+    assert _rcq(["scenes", "-o", str(folder)], tmp_path).returncode == 0
+    xml = folder / "demo.xml"
+    xml.write_text(xml.read_text(encoding="utf-8").replace('name="res" value="512"', 'name="res" value="16"'),
+                   encoding="utf-8")
+    args = ["render", "demo", "-D", "spp=1", "-o", str(tmp_path / "x.exr")]
+    proc = _rcq(args, tmp_path, RCQ_SCENES=str(folder))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert b"at 16x16" in proc.stdout
+    assert _last_line(proc) == (f"rcq: warning: {xml} differs from the bundled demo.xml (edited, or written by another "
+                                "version of rcq into $RCQ_SCENES): rendering that copy; delete it for the bundled one")
+    xml.unlink()
+    proc = _rcq([*args, "-D", "res=8"], tmp_path, RCQ_SCENES=str(folder))
+    assert proc.returncode == 0 and proc.stderr.strip() == b"", proc.stderr
