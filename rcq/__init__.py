@@ -15,16 +15,23 @@ if _util.find_spec("rcq.plugins") is None or _util.find_spec("rcq.scenes") is No
     _checkout = _os.path.dirname(__path__[0])
     _on_path = [p for p in _os.environ.get("PYTHONPATH", "").split(_os.pathsep)
                 if p and _os.path.realpath(p) == _os.path.realpath(_checkout)]
-    # name="rcq": `python -m rcq` then says this in one line instead of a traceback (runpy reports an
-    # ImportError of the package it was asked for, and re-raises any other)
-    raise ImportError(
+    _message = (
         f"rcq is not installed: {_checkout} is a source checkout whose plugins/ and scenes/ "
         "exist as rcq.plugins and rcq.scenes only once installed; run `pip install -e .` (to edit) "
         "or `pip install .` in the checkout, or "
         + ("take the checkout off PYTHONPATH (it hides an installed rcq)" if _on_path else
-           "start Python outside the checkout to use an installed rcq"),
-        name="rcq",
+           "start Python outside the checkout to use an installed rcq")
     )
+    import sys as _sys
+
+    if _os.path.basename(getattr(_sys.modules.get("__main__"), "__file__", None) or "") == "rcq":
+        # the `rcq` console script, whose `from rcq.cli import main` is this import: rcq's one line, not a
+        # traceback (a program's own `import rcq` gets the ImportError)
+        print(f"rcq: error: {_message}", file=_sys.stderr)
+        raise SystemExit(2)
+    # name="rcq": `python -m rcq` then says this in one line instead of a traceback (runpy reports an
+    # ImportError of the package it was asked for, and re-raises any other)
+    raise ImportError(_message, name="rcq")
 
 from rcq import backend as _backend  # noqa: E402
 

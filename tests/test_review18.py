@@ -245,3 +245,21 @@ def test_a_bundled_name_whose_copy_differs_says_so(tmp_path):
     xml.unlink()
     proc = _rcq([*args, "-D", "res=8"], tmp_path, RCQ_SCENES=str(folder))
     assert proc.returncode == 0 and proc.stderr.strip() == b"", proc.stderr
+
+
+def test_the_rcq_script_with_a_checkout_on_pythonpath_says_so_in_one_line(tmp_path):
+    r"""As above, but the user runs the ``rcq`` command (the console script pip writes: ``from rcq.cli
+    import main; sys.exit(main())``). Before: a traceback through the script's import, ending in
+    ``ImportError: rcq is not installed: ...``. Now ``rcq: error: rcq is not installed: ... take the checkout
+    off PYTHONPATH ...``, one line, exit 2. Here a copy of that script runs under ``-S`` (see above)."""
+    checkout = tmp_path / "checkout"
+    shutil.copytree(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "rcq"),
+                    checkout / "rcq", ignore=shutil.ignore_patterns("__pycache__"))
+    script = tmp_path / "bin" / "rcq"
+    script.parent.mkdir()
+    script.write_text("import sys\nfrom rcq.cli import main\nif __name__ == '__main__':\n    sys.exit(main())\n")
+    proc = subprocess.run([sys.executable, "-S", str(script), "render", "demo", "-o", "x.exr"], capture_output=True,
+                          text=True, cwd=tmp_path, timeout=60, env=dict(os.environ, PYTHONPATH=str(checkout)))
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert proc.stderr.startswith("rcq: error: rcq is not installed") and "off PYTHONPATH" in proc.stderr
