@@ -263,3 +263,18 @@ def test_the_rcq_script_with_a_checkout_on_pythonpath_says_so_in_one_line(tmp_pa
     assert proc.returncode == 2, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert proc.stderr.startswith("rcq: error: rcq is not installed") and "off PYTHONPATH" in proc.stderr
+
+
+def test_a_relative_xdg_cache_home_is_ignored(tmp_path):
+    r"""A user's profile sets ``XDG_CACHE_HOME=.cache`` (relative) and they render a bundled scene from two
+    project folders. Before: the scenes' data went to ``./.cache/rcq/...`` of each working folder (8 MB of
+    grids generated again in every one). The XDG spec calls a relative path invalid, to be ignored: now
+    ``~/.cache`` is used, as when it is unset."""
+    home = tmp_path / "home"
+    for project in ("a", "b"):
+        (tmp_path / project).mkdir()
+        proc = _rcq(["render", "demo", "-D", "res=8", "-D", "spp=1", "-o", "x.exr"], tmp_path,
+                    cwd=tmp_path / project, HOME=str(home), XDG_CACHE_HOME=".cache", RCQ_SCENES=None)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert not (tmp_path / project / ".cache" / "rcq").exists()  # (matplotlib puts its own cache there)
+    assert len(list((home / ".cache" / "rcq").glob("scenes-*/data/demo.vol"))) == 1
