@@ -136,6 +136,21 @@ def find_libllvm(globs: tuple[str, ...] = SEARCH_GLOBS) -> tuple[str | None, lis
     return (best[1] if best else None), rejected
 
 
+#: where the dynamic loader looks for a bare library name, after $LD_LIBRARY_PATH (its usual folders, not
+#: its cache)
+LOADER_DIRS = ("/lib/x86_64-linux-gnu", "/usr/lib/x86_64-linux-gnu", "/lib/aarch64-linux-gnu",
+               "/usr/lib/aarch64-linux-gnu", "/lib64", "/usr/lib64", "/lib", "/usr/lib", "/usr/local/lib")
+
+
+def _on_library_path(name: str) -> str | None:
+    """The file the loader would find for the bare library name ``name``, or None."""
+    for folder in [d for d in os.environ.get("LD_LIBRARY_PATH", "").split(":") if d] + list(LOADER_DIRS):
+        path = os.path.join(folder, name)
+        if os.path.isfile(path):
+            return path
+    return None
+
+
 _STATE: dict = {"configured": False, "problem": None}
 
 
@@ -149,9 +164,15 @@ def configure_llvm() -> str | None:
     _STATE["configured"] = True
     _STATE["problem"] = None
     user = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if user and "/" not in user and not os.path.isfile(user):
+        # a bare file name (libLLVM.so.19.1): Dr.Jit's dlopen looks for it on the loader's path, so does rcq
+        found = _on_library_path(user)
+        if found:
+            os.environ["DRJIT_LIBLLVM_PATH"] = user = found
     if user:
         if not os.path.isfile(user):
-            _STATE["problem"] = f"DRJIT_LIBLLVM_PATH={user!r} is not a file. " + FIX_HINT
+            _STATE["problem"] = (f"DRJIT_LIBLLVM_PATH={user!r} is not a file"
+                                 + (" (nor on the library path)" if "/" not in user else "") + ". " + FIX_HINT)
             return None
         version = llvm_version_of(user)
         if version is not None and version < MIN_LLVM_VERSION:

@@ -278,3 +278,24 @@ def test_a_relative_xdg_cache_home_is_ignored(tmp_path):
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert not (tmp_path / project / ".cache" / "rcq").exists()  # (matplotlib puts its own cache there)
     assert len(list((home / ".cache" / "rcq").glob("scenes-*/data/demo.vol"))) == 1
+
+
+def test_a_bare_library_name_in_drjit_libllvm_path_is_looked_up_as_the_loader_does(tmp_path):
+    r"""A user sets ``DRJIT_LIBLLVM_PATH=libLLVM.so.19.1``, a bare name, as for ``dlopen`` (Dr.Jit's own
+    default is the bare ``libLLVM.so``). Before: ``rcq: error: DRJIT_LIBLLVM_PATH='libLLVM.so.19.1' is not a
+    file``, exit 2, though Dr.Jit would have loaded it from the library path. Now rcq looks the name up in
+    $LD_LIBRARY_PATH and the loader's folders and renders; a bare name found nowhere is refused, saying
+    so, and a bare name of libLLVM 15 is refused by its version."""
+    from rcq import backend
+
+    if backend._on_library_path("libLLVM.so.19.1") is None:
+        pytest.skip("no libLLVM.so.19.1 on the library path")
+    args = ["render", "demo", "-D", "res=8", "-D", "spp=1", "-o", str(tmp_path / "x.exr")]
+    scenes = str(tmp_path / "scenes")
+    proc = _rcq(args, tmp_path, DRJIT_LIBLLVM_PATH="libLLVM.so.19.1", RCQ_SCENES=scenes)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = _rcq(args, tmp_path, DRJIT_LIBLLVM_PATH="libLLVM-nosuch.so", RCQ_SCENES=scenes)
+    assert proc.returncode == 2 and "is not a file (nor on the library path)" in _last_line(proc), proc.stderr
+    if backend._on_library_path("libLLVM-15.so.1"):
+        proc = _rcq(args, tmp_path, DRJIT_LIBLLVM_PATH="libLLVM-15.so.1", RCQ_SCENES=scenes)
+        assert proc.returncode == 2 and "is libLLVM 15" in _last_line(proc), proc.stderr
