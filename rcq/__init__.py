@@ -12,17 +12,33 @@ if _util.find_spec("rcq.plugins") is None or _util.find_spec("rcq.scenes") is No
     # plugins/ and scenes/ become rcq.plugins and rcq.scenes only when installed
     # (pyproject.toml maps them); importing this folder from a bare checkout
     # would otherwise fail later, at the first set_variant, with a libLLVM hint.
-    raise ImportError(
-        f"rcq is not installed: {_os.path.dirname(__path__[0])} is a source checkout whose plugins/ and scenes/ "
+    _checkout = _os.path.dirname(__path__[0])
+    _on_path = [p for p in _os.environ.get("PYTHONPATH", "").split(_os.pathsep)
+                if p and _os.path.realpath(p) == _os.path.realpath(_checkout)]
+    _message = (
+        f"rcq is not installed: {_checkout} is a source checkout whose plugins/ and scenes/ "
         "exist as rcq.plugins and rcq.scenes only once installed; run `pip install -e .` (to edit) "
-        "or `pip install .` in the checkout, or start Python outside the checkout to use an installed rcq"
+        "or `pip install .` in the checkout, or "
+        + ("take the checkout off PYTHONPATH (it hides an installed rcq)" if _on_path else
+           "start Python outside the checkout to use an installed rcq")
     )
+    import sys as _sys
+
+    if _os.path.basename(getattr(_sys.modules.get("__main__"), "__file__", None) or "") == "rcq":
+        # the `rcq` console script, whose `from rcq.cli import main` is this import: rcq's one line, not a
+        # traceback (a program's own `import rcq` gets the ImportError)
+        print(f"rcq: error: {_message}", file=_sys.stderr)
+        raise SystemExit(2)
+    # name="rcq": `python -m rcq` then says this in one line instead of a traceback (runpy reports an
+    # ImportError of the package it was asked for, and re-raises any other)
+    raise ImportError(_message, name="rcq")
 
 from rcq import backend as _backend  # noqa: E402
 
 _backend.configure_llvm()
 
-import mitsuba as _mi  # noqa: E402  (must follow configure_llvm)
+with _backend.quiet_llvm_init():  # Dr.Jit's lines about the library rcq already refused (a path of rcq's own)
+    import mitsuba as _mi  # noqa: E402  (must follow configure_llvm)
 
 from rcq.errors import BackendError, OptionError, RcqError, SceneError  # noqa: E402
 from rcq.optics.composite.api import composite  # noqa: E402

@@ -19,9 +19,12 @@ has to be set before Dr.Jit initialises its LLVM backend.
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import os
 import re
+import struct
+import sys
 
 from rcq.errors import BackendError
 
@@ -48,13 +51,61 @@ FIX_HINT = (
 _VERSION_RE = re.compile(r"libLLVM(?:[-.](?:so\.)?)?(\d+)")
 
 
+def elf_soname(path: str) -> str | None:
+    """The ``DT_SONAME`` of an ELF shared library (``libLLVM-15.so.1``), read from its section headers;
+    None when the file is not ELF or names none. A copy or a hard link keeps it whatever its file name."""
+    try:
+        with open(path, "rb") as fh:
+            ident = fh.read(64)
+            if len(ident) < 64 or ident[:4] != b"\x7fELF" or ident[4] not in (1, 2) or ident[5] not in (1, 2):
+                return None
+            wide, end = ident[4] == 2, "<" if ident[5] == 1 else ">"
+            shoff, shentsize, shnum = (struct.unpack_from(end + "Q", ident, 0x28)[0] if wide
+                                       else struct.unpack_from(end + "I", ident, 0x20)[0],
+                                       *struct.unpack_from(end + "HH", ident, 0x3A if wide else 0x2E))
+            sec = end + ("IIQQQQIIQQ" if wide else "IIIIIIIIII")
+            fh.seek(shoff)
+            table = fh.read(shentsize * shnum)
+            sections = [struct.unpack_from(sec, table, i * shentsize) for i in range(shnum)
+                        if (i + 1) * shentsize <= len(table)]
+            for _name, kind, _flags, _addr, offset, size, link, *_ in sections:
+                if kind != 6 or link >= len(sections):  # SHT_DYNAMIC; its sh_link: the string table
+                    continue
+                fh.seek(offset)
+                dyn = fh.read(min(size, 1 << 20))
+                entry = end + ("qQ" if wide else "iI")
+                step = struct.calcsize(entry)
+                for i in range(len(dyn) // step):
+                    tag, value = struct.unpack_from(entry, dyn, i * step)
+                    if tag == 14:  # DT_SONAME
+                        fh.seek(sections[link][4] + value)
+                        return fh.read(256).split(b"\0", 1)[0].decode("ascii", "replace")
+                    if tag == 0:
+                        break
+    except (OSError, struct.error):
+        return None
+    return None
+
+
+def is_elf(path: str) -> bool:
+    """Whether ``path`` starts as an ELF file does (a shared library on Linux)."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(4) == b"\x7fELF"
+    except OSError:
+        return False
+
+
 def llvm_version_of(path: str) -> int | None:
-    """The major version of a libLLVM file, read from its (resolved) name.
+    """The major version of a libLLVM file, read from its ELF soname, else from its (resolved) name.
 
     ``libLLVM-19.so`` -> 19, ``libLLVM.so.19.1`` -> 19, ``libLLVM-14.0.6.so.1``
-    -> 14. Returns None when no name in the symlink chain tells the version.
+    -> 14; a copy of ``libLLVM-15.so.1`` named ``libllvm.so`` -> 15 (its soname). Returns None when
+    neither a name in the symlink chain nor the soname tells the version.
     """
-    for name in (os.path.basename(path), os.path.basename(os.path.realpath(path))):
+    names = [elf_soname(path) or ""] if os.path.isfile(path) else []
+    names += [os.path.basename(path), os.path.basename(os.path.realpath(path))]
+    for name in names:
         m = _VERSION_RE.search(name)
         if m:
             return int(m.group(1))
@@ -85,6 +136,21 @@ def find_libllvm(globs: tuple[str, ...] = SEARCH_GLOBS) -> tuple[str | None, lis
     return (best[1] if best else None), rejected
 
 
+#: where the dynamic loader looks for a bare library name, after $LD_LIBRARY_PATH (its usual folders, not
+#: its cache)
+LOADER_DIRS = ("/lib/x86_64-linux-gnu", "/usr/lib/x86_64-linux-gnu", "/lib/aarch64-linux-gnu",
+               "/usr/lib/aarch64-linux-gnu", "/lib64", "/usr/lib64", "/lib", "/usr/lib", "/usr/local/lib")
+
+
+def _on_library_path(name: str) -> str | None:
+    """The file the loader would find for the bare library name ``name``, or None."""
+    for folder in [d for d in os.environ.get("LD_LIBRARY_PATH", "").split(":") if d] + list(LOADER_DIRS):
+        path = os.path.join(folder, name)
+        if os.path.isfile(path):
+            return path
+    return None
+
+
 _STATE: dict = {"configured": False, "problem": None}
 
 
@@ -98,9 +164,15 @@ def configure_llvm() -> str | None:
     _STATE["configured"] = True
     _STATE["problem"] = None
     user = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if user and "/" not in user and not os.path.isfile(user):
+        # a bare file name (libLLVM.so.19.1): Dr.Jit's dlopen looks for it on the loader's path, so does rcq
+        found = _on_library_path(user)
+        if found:
+            os.environ["DRJIT_LIBLLVM_PATH"] = user = found
     if user:
         if not os.path.isfile(user):
-            _STATE["problem"] = f"DRJIT_LIBLLVM_PATH={user!r} is not a file. " + FIX_HINT
+            _STATE["problem"] = (f"DRJIT_LIBLLVM_PATH={user!r} is not a file"
+                                 + (" (nor on the library path)" if "/" not in user else "") + ". " + FIX_HINT)
             return None
         version = llvm_version_of(user)
         if version is not None and version < MIN_LLVM_VERSION:
@@ -110,6 +182,17 @@ def configure_llvm() -> str | None:
             )
             # Keep Dr.Jit from loading it and aborting later.
             os.environ["DRJIT_LIBLLVM_PATH"] = "/nonexistent/rcq-refused-old-libLLVM"
+            return None
+        if sys.platform.startswith("linux") and not is_elf(user):
+            _STATE["problem"] = (f"DRJIT_LIBLLVM_PATH={user!r} is not a shared library (no ELF header): "
+                                 "point it at a libLLVM.so, or unset it to let rcq find one. " + FIX_HINT)
+            os.environ["DRJIT_LIBLLVM_PATH"] = "/nonexistent/rcq-refused-non-library"
+            return None
+        soname = elf_soname(user)
+        if soname and not soname.lower().startswith("libllvm"):
+            _STATE["problem"] = (f"DRJIT_LIBLLVM_PATH={user!r} is {soname}, not libLLVM: point it at a "
+                                 "libLLVM.so, or unset it to let rcq find one. " + FIX_HINT)
+            os.environ["DRJIT_LIBLLVM_PATH"] = "/nonexistent/rcq-refused-non-libLLVM"
             return None
         return user
     path, rejected = find_libllvm()
@@ -122,6 +205,33 @@ def configure_llvm() -> str | None:
         return None
     os.environ["DRJIT_LIBLLVM_PATH"] = path
     return path
+
+
+@contextlib.contextmanager
+def quiet_llvm_init():
+    """Around the first ``import mitsuba``: when :func:`configure_llvm` refused the libLLVM (and pointed
+    ``DRJIT_LIBLLVM_PATH`` at a path that is not there), Dr.Jit's LLVM initialisation prints two lines
+    about that made-up path (``jit_find_library(): Unable to load "/nonexistent/rcq-..."``) on the
+    process's stderr: they go to /dev/null, and :func:`check_llvm`'s one line says what is wrong. With a
+    usable libLLVM, or Dr.Jit already initialised, stderr is left alone."""
+    import sys
+
+    if not _STATE["problem"] or "drjit" in sys.modules:
+        yield
+        return
+    try:
+        sys.stderr.flush()
+        saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    except (OSError, ValueError, AttributeError):  # no fd 2 (a service without stderr)
+        yield
+        return
+    os.dup2(null, 2)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
 
 
 def check_llvm() -> None:
@@ -144,15 +254,18 @@ def set_variant(variant: str | None = None) -> str:
     """
     import mitsuba as mi
 
+    # a variant set in the environment (a shell's profile, a job script) is named as such: the user may not
+    # remember it, and unsetting it or --variant is the fix
+    origin = " (from $RCQ_VARIANT: unset it or give --variant)" if not variant and os.environ.get("RCQ_VARIANT") else ""
     variant = variant or os.environ.get("RCQ_VARIANT") or DEFAULT_VARIANT
     if variant not in mi.variants():
         raise BackendError(
-            f"variant {variant!r} is not in this Mitsuba build; available: "
+            f"variant {variant!r}{origin} is not in this Mitsuba build; available: "
             + ", ".join(v for v in mi.variants() if v.startswith(SUPPORTED_PREFIXES))
         )
     if not variant.startswith(SUPPORTED_PREFIXES):
         raise BackendError(
-            f"variant {variant!r} is not a JIT variant; raycast needs llvm_* or cuda_* "
+            f"variant {variant!r}{origin} is not a JIT variant; raycast needs llvm_* or cuda_* "
             f"(e.g. {DEFAULT_VARIANT})"
         )
     if variant.startswith("llvm_"):
@@ -161,9 +274,9 @@ def set_variant(variant: str | None = None) -> str:
         mi.set_variant(variant)
     except Exception as exc:  # Dr.Jit raises ImportError/RuntimeError here
         hint = FIX_HINT if variant.startswith("llvm_") else (
-            "the CUDA backend needs an NVIDIA GPU and driver; use llvm_ad_rgb on a CPU"
+            "The CUDA backend needs an NVIDIA GPU and driver; use llvm_ad_rgb on a CPU"
         )
-        raise BackendError(f"could not start variant {variant!r}: {exc}. {hint}") from exc
+        raise BackendError(f"could not start variant {variant!r}{origin}: {str(exc).rstrip('. ')}. {hint}") from exc
     return variant
 
 

@@ -118,7 +118,13 @@ def _scene_file(arg: str) -> str:
     import rcq.scenes
 
     if arg in rcq.scenes.names() or f"{arg}.xml" in rcq.scenes.names():
-        return rcq.scenes.path(arg)
+        path = rcq.scenes.path(arg)
+        name = os.path.basename(path)
+        with open(path, "rb") as fh:
+            if fh.read() != rcq.scenes._bundled()[name]:  # kept by rcq.scenes: an edit, or another rcq's copy
+                _warn(f"{path} differs from the bundled {name} (edited, or written by another version of rcq "
+                      f"into $RCQ_SCENES): rendering that copy; delete it for the bundled one")
+        return path
     from rcq.errors import SceneError
 
     bundled = ", ".join(n[:-4] for n in rcq.scenes.names())
@@ -514,7 +520,7 @@ def _positive(text: str) -> int:
 
 def _common(p) -> None:
     """Options of every sub-command that renders."""
-    p.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    p.add_argument("--variant", default=None, help="Mitsuba variant (default: $RCQ_VARIANT, else llvm_ad_rgb)")
     p.add_argument("-t", "--threads", type=_positive, default=None, metavar="N",
                    help="render threads, as Mitsuba's -t (default: one per core)")
     p.add_argument("-q", "--quiet", action="store_true",
@@ -531,8 +537,22 @@ def _cluster(p) -> None:
                         "Kubernetes); its workers need rcq and the scene files at the same paths")
 
 
+def _versions() -> str:
+    """``rcq 0.1.0 (mitsuba 3.9.1, drjit 1.5.0)``: the installed distributions' versions, for a bug report."""
+    from importlib import metadata
+
+    def version(dist):
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    return f"rcq {version('rcq')} (mitsuba {version('mitsuba')}, drjit {version('drjit')})"
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="rcq", description="Volume ray casting for Mitsuba 3 (rcq).")
+    ap.add_argument("--version", action="version", version=_versions())
     sub = ap.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")
@@ -673,6 +693,11 @@ def main(argv=None) -> int:
             args = build_parser().parse_args(argv)
         except SystemExit as exc:  # usage errors (one line, printed) and --help
             return exc.code if isinstance(exc.code, int) else 2
+        from rcq.errors import OptionError, not_utf8
+
+        for arg in sys.argv[1:] if argv is None else argv:  # Mitsuba's and OpenEXR's file names are UTF-8
+            if not_utf8(arg, "argument"):
+                raise OptionError(not_utf8(arg, "argument"))
         import warnings
 
         with warnings.catch_warnings(), _threads_kept():  # both restored after the command
@@ -682,6 +707,10 @@ def main(argv=None) -> int:
         raise
     except KeyboardInterrupt as exc:
         return _say_interrupted(exc)
+    except BrokenPipeError:  # stdout's reader went (`rcq sweep ... | head -1`): stop quietly, as `ls | head` does
+        with contextlib.suppress(OSError):  # and no second BrokenPipeError when Python flushes stdout at exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, a shell's status for a writer its pipe's reader left
     except Exception as exc:  # one clear line instead of a traceback
         if _interruption(exc) is not None:  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
             return _say_interrupted(_interruption(exc))
