@@ -22,7 +22,7 @@ LAYERS = [
     ("rcq.renderer",),
     ("rcq.plugins",),
     ("rcq.analysis", "rcq.scan"),
-    ("rcq.cli",),
+    ("rcq.cli", "rcq.__main__"),
 ]
 
 

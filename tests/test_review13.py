@@ -165,7 +165,7 @@ print(float(img.mean()), int(np.isfinite(img).all()))
 """
 
 
-def test_single_scattering_in_a_homogeneous_sphere_finishes():
+def test_single_scattering_in_a_homogeneous_sphere_finishes(tmp_path):
     """A user renders Mitsuba's most common participating medium, a ``homogeneous`` one (sigma_t 1.5,
     albedo 0.7) in a ``sphere``, lit by a sun, with ``raycast`` (16x16, 4 spp). The render never finished:
     Mitsuba leaves a homogeneous medium's box unbounded (``intersect_aabb``), and a shadow ray from a sample
@@ -179,8 +179,9 @@ def test_single_scattering_in_a_homogeneous_sphere_finishes():
     import sys
 
     try:
+        # run outside the checkout (cwd): there, the checkout's rcq/ would shadow the installed wheel
         out = subprocess.run([sys.executable, "-c", _HOMOGENEOUS_SPHERE], capture_output=True, text=True,
-                             timeout=90)
+                             timeout=90, cwd=tmp_path)
     except subprocess.TimeoutExpired:
         pytest.fail("the render of a homogeneous sphere with a sun did not finish in 90 s")
     assert out.returncode == 0, out.stderr[-2000:]
