@@ -88,6 +88,28 @@ def scene_path(name: str) -> str:
     return rcq.scenes.path(name)
 
 
+def homogeneous_cube_xml(path, *, width: int = 8, height: int = 8, film: str = "", shapes: str = "") -> str:
+    """Write a tiny Mitsuba-style XML scene to ``path`` and return it as a string: raycast, a camera on +z,
+    a constant sky and a cube of homogeneous absorbing medium (sigma_t 0.5), with ``film``'s extra
+    properties and the extra ``shapes``."""
+    path.write_text(f"""<scene version="3.0.0">
+    <integrator type="raycast"/>
+    <sensor type="perspective">
+        <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm">
+            <integer name="width" value="{width}"/><integer name="height" value="{height}"/>{film}
+        </film>
+    </sensor>
+    <emitter type="constant"/>{shapes}
+    <shape type="cube"><bsdf type="null"/>
+        <medium type="homogeneous" name="interior">
+            <float name="sigma_t" value="0.5"/><float name="albedo" value="0"/>
+        </medium>
+    </shape>
+</scene>""", encoding="utf-8")
+    return str(path)
+
+
 def grid_scene(data, *, integrator=None, to_world=None, sensor=None, env=None, scale=1.0,
                albedo=0.0, res=(8, 8)):
     """A scene dict: one cube-shaped grid volume of ``data`` (Z, Y, X)."""

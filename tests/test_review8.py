@@ -9,7 +9,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from tests.conftest import grid_scene
+from tests.conftest import grid_scene, homogeneous_cube_xml
 
 
 def _blob(n=8):
@@ -287,21 +287,8 @@ def test_the_command_line_says_a_librarys_warning_in_one_line_of_its_own(tmp_pat
     warning is one line, 'rcq: warning: ...', as rcq's own warnings are (and as its fuzz test expects)."""
     from rcq.cli import main
 
-    scene = tmp_path / "floor.xml"
-    scene.write_text("""<scene version="3.0.0">
-    <integrator type="raycast"/>
-    <sensor type="perspective">
-        <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
-        <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
-    </sensor>
-    <emitter type="constant"/>
-    <shape type="rectangle" id="floor"><transform name="to_world"><translate y="-1.5"/></transform></shape>
-    <shape type="cube"><bsdf type="null"/>
-        <medium type="homogeneous" name="interior">
-            <float name="sigma_t" value="0.5"/><float name="albedo" value="0"/>
-        </medium>
-    </shape>
-</scene>""")
+    scene = homogeneous_cube_xml(tmp_path / "floor.xml", shapes="""
+    <shape type="rectangle" id="floor"><transform name="to_world"><translate y="-1.5"/></transform></shape>""")
     assert main(["render", str(scene), "-o", str(tmp_path / "x.png"), "-q"]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["rcq: warning: raycast draws media only: 1 other shape 'floor' (Rectangle) is not drawn and "

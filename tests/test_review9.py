@@ -11,6 +11,7 @@ import numpy as np
 
 from rcq.cli import main
 from rcq.io.volfile import write_vol
+from tests.conftest import homogeneous_cube_xml
 
 
 def _blob(n=10):
@@ -275,21 +276,7 @@ def test_compares_image_size_keeps_the_films_crop_window_in_place(tmp_path):
     from rcq.io.scene import load_scene_with
 
     def scene(crop: str) -> str:
-        path = tmp_path / f"crop{len(crop)}.xml"
-        path.write_text(f"""<scene version="3.0.0">
-    <integrator type="raycast"/>
-    <sensor type="perspective">
-        <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
-        <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="48"/>{crop}</film>
-    </sensor>
-    <emitter type="constant"/>
-    <shape type="cube"><bsdf type="null"/>
-        <medium type="homogeneous" name="interior">
-            <float name="sigma_t" value="0.5"/><float name="albedo" value="0"/>
-        </medium>
-    </shape>
-</scene>""")
-        return str(path)
+        return homogeneous_cube_xml(tmp_path / f"crop{len(crop)}.xml", width=64, height=48, film=crop)
 
     crop = ('<integer name="crop_offset_x" value="16"/><integer name="crop_width" value="32"/>'
             '<integer name="crop_offset_y" value="12"/><integer name="crop_height" value="24"/>')
