@@ -10,13 +10,11 @@ set-up (for error_target: the blocks' derivative bounds, ``rcq.march.adaptive.de
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
-import time
 
-from common import git_rev, machine
+from common import save_rows
 
 CHILD = r"""
 import resource, time
@@ -52,9 +50,7 @@ def main(argv=None) -> int:
         sec, peak = (float(v) for v in out.stdout.split()[-2:])
         rows.append({"error_target": target, "first_frame_s": sec, "peak_gib": peak / 2**30})
         print(f"{args.n}^3 error_target {target:g}: first frame {sec:.2f} s, peak {peak / 2**30:.2f} GiB", flush=True)
-    with open(args.json, "w", encoding="utf-8") as fh:
-        json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "n": args.n,
-                   "rows": rows}, fh, indent=2)
+    save_rows(args.json, args, rows, n=args.n)
     return 0
 
 

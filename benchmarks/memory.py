@@ -11,12 +11,10 @@ and one 256^2 frame: the difference is what rcq adds.
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
-import time
 
-from common import git_rev, machine
+from common import save_rows
 
 ORDERS = ("post", "pre", "preintegrated")
 
@@ -60,9 +58,7 @@ def main(argv=None) -> int:
                          "peak_gib": peak / 2**30, "rcq_adds_gib": (peak - loaded) / 2**30})
             print(f"{args.n}^3 {order:14s} {fmt}: first frame {sec:.2f} s, RSS after loading {loaded / 2**30:.2f} "
                   f"GiB, peak {peak / 2**30:.2f} GiB (rcq adds {(peak - loaded) / 2**30:.2f} GiB)", flush=True)
-    with open(args.json, "w", encoding="utf-8") as fh:
-        json.dump({"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": git_rev(), "n": args.n,
-                   "rows": rows}, fh, indent=2)
+    save_rows(args.json, args, rows, n=args.n)
     return 0
 
 
