@@ -300,7 +300,7 @@ def cmd_render(args) -> int:
         return 0
     bitmap = scene.sensors()[0].film().bitmap()
     names = [bitmap.struct_()[i].name for i in range(bitmap.channel_count())]
-    xyz = names[:3] == ["X", "Y", "Z"]  # pixel_format="xyz": CIE XYZ, not R, G, B
+    xyz = io.is_xyz_film(scene.sensors()[0].film())  # CIE XYZ, not R, G, B
     png = os.path.splitext(out)[0] + ".png"
     if args.alpha:  # the PNG beside the EXR carries the opacity (refused, before the EXR is written, without it)
         io.write_image(png, _colour_and_opacity(scene, io.xyz_to_rgb(img) if xyz else img), alpha=True)

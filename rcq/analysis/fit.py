@@ -41,7 +41,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import Interrupted, OptionError, SceneError, interruption, read_json
-from rcq.io.images import colour
+from rcq.io.images import colour, is_xyz_film
 
 #: What ``rcq fit --fit`` accepts, and the traversed key (suffix) each names.
 TF_PARTS = {"color": "tf_points_color", "alpha": "tf_points_alpha"}
@@ -132,7 +132,7 @@ def check_target(img, sensor, name: str = "target") -> np.ndarray:
     grey (two dimensions, or one or two channels: Y and its alpha) or the sensor's film is a luminance
     film (an RGB target is then taken to its luminance, :data:`LUMINANCE`); checked against the film's
     size and for NaN."""
-    if "pixel_format = xyz" in str(sensor.film()):  # HDRFilm tells its format only in its description
+    if is_xyz_film(sensor.film()):
         raise OptionError(f"fit: {name}: the film has pixel_format=\"xyz\" (CIE X, Y, Z); fit compares R, G, B "
                           "(or Y): set the film's pixel_format to rgb or luminance")
     a = np.asarray(img, dtype=np.float32)

@@ -145,6 +145,12 @@ XYZ_TO_SRGB = np.array([[3.240479, -1.537150, -0.498535],
                         [0.055648, -0.204043, 1.057311]])
 
 
+def is_xyz_film(film) -> bool:
+    """Whether a Mitsuba film has ``pixel_format="xyz"`` (CIE X, Y, Z, not R, G, B); HDRFilm tells its
+    pixel format only in its description, before and after a render alike."""
+    return "pixel_format = xyz" in str(film)
+
+
 def xyz_to_rgb(img) -> np.ndarray:
     """An XYZ image's X, Y, Z as linear sRGB R, G, B (further channels, e.g. alpha, kept)."""
     arr = np.asarray(img, np.float64)
