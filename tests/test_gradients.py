@@ -148,7 +148,16 @@ def _fd(scene, kind, o, d, dL, h=1e-5):
 #     d alpha_j = len_j / (voxel_length (1 - alpha_j)) and d alpha_j / d(entry) <= max(1, steepest opacity
 #     slope of the TF) (an opacity control point's hat weight <= 1; a data entry through the TF's slope);
 #     physical mode: d tau_j / d d_k <= scale len_j. float32 deviation: 1e-4 of tau_stop (compensated sum).
+#   under filter_type="nearest", the voxel a sample reads, floor(N_i u_i) per axis: a jump where a sample
+#     crosses a cell face (u_i N_i an integer). The data do not move the samples, so no stencil moves it; but
+#     the float32 kernel places each sample otherwise than the float64 twin, and the two read different
+#     voxels where a sample lies between their positions and a face (seed 3642467911: up to 9 % of the
+#     largest entry on a few voxels). The kernel's position deviates by the rays' float32 rounding (|o| = 3,
+#     6e-8 relative: 2e-7), the box entry's and the sample's own rounding (t <= 6: 1e-6 each), <= 3e-6 in
+#     world units, times <= 8 voxels per world unit (the grids here: 6 voxels over 0.8): <= 2.4e-5 voxels.
+#     So the samples keep NEAREST_FACE (10 times that) from every inner face.
 MARGIN = 10.0
+NEAREST_FACE = 2.4e-4
 
 
 def _kink_free(scene, o, d, h):
@@ -181,6 +190,11 @@ def _kink_free(scene, o, d, h):
         length = e - s
         p = a + b * (0.5 * (s + e))[:, None]
         v = lookup_ref(data, p, grid.wrap, grid.filter)
+        if grid.filter == "nearest":
+            g = p * np.array([X, Y, Z], np.float64)
+            inner = (g > 0.5) & (g < np.array([X, Y, Z]) - 0.5)  # the faces 1 .. N - 1 (0 and N: the box)
+            face = np.abs(g - np.round(g)) <= NEAREST_FACE
+            ok &= ~live | ~np.any(inner & face, axis=1)
         if opts.tf is None:
             ok &= ~live | (np.abs(v) > MARGIN * h + 1e-6)
             tau = np.maximum(v, 0.0) * grid.scale * length

@@ -167,7 +167,7 @@ def test_gradient_under_nearest_matches_central_differences_of_the_twin(rng, int
     # The lookup of voxel floor(N u) is linear in the data: reverse mode by the replay against central
     # differences of march_ref (which reads nearest too), entry by entry.
     from tests.conftest import grid_scene
-    from tests.test_gradients import _fd, _rays, _reverse
+    from tests.test_gradients import _clear_rays, _fd, _reverse
 
     data = np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32)
     d = grid_scene(data, integrator={"type": "raycast", **integrator}, res=(8, 8), env=[0.5, 0.7, 1.0], scale=2.0,
@@ -175,7 +175,7 @@ def test_gradient_under_nearest_matches_central_differences_of_the_twin(rng, int
     d["cube"]["interior"]["sigma_t"]["filter_type"] = "nearest"
     scene = mi.load_dict(d)
     assert scene.integrator().renderer.grid(scene).filter == "nearest"
-    o, dirs = _rays(rng)
+    o, dirs = _clear_rays(rng, scene, 1e-5)  # samples clear of the cell faces (NEAREST_FACE) and other kinks
     dL = rng.uniform(0, 1, (o.shape[0], 3))
     key = next(k for k in mi.traverse(scene).keys() if k.endswith("sigma_t.data"))
     g = _reverse(scene, key, o, dirs, dL)
