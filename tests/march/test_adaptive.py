@@ -231,7 +231,8 @@ def test_bound_holds_against_the_float64_twin(rng, mode):
     else:
         alpha_max = float(np.max(opts.tf.points[:, 4])) if hasattr(opts.tf, "points") else opts.tf.alpha
         tau_max = -np.log1p(-min(alpha_max, 1 - 1e-6)) / h
-    gap = np.where(sliver, -np.expm1(-(t1 - t0) * tau_max), 0.0)
+    # (rays that miss have t1 < t0, or infinities: their chord is taken as 0, never exponentiated)
+    gap = -np.expm1(-np.where(sliver, t1 - t0, 0.0) * tau_max)
     worst = 0.0
     for f in (0.5, 1.0, 2.0, 4.0):
         l = h / f
