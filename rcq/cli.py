@@ -266,7 +266,8 @@ def cmd_render(args) -> int:
                                 ("--fps", args.fps is not None))
                  if v]
     if scan_only:
-        raise OptionError(f"{', '.join(scan_only)} apply to a scan file (e.g. scan.nii.gz); for an XML "
+        verb = "applies" if len(scan_only) == 1 else "apply"
+        raise OptionError(f"{', '.join(scan_only)} {verb} to a scan file (e.g. scan.nii.gz); for an XML "
                           "scene edit it, fill its <default>s with -D or set raycast's options with --raycast "
                           "(e.g. --raycast samples_per_voxel=8)")
     ext = os.path.splitext(out)[1].lower()

@@ -544,7 +544,7 @@ def test_scan_only_flags_on_an_xml_scene_are_refused_not_ignored(tmp_path, capsy
         out = tmp_path / "x.exr"
         assert main(["render", iso, "-D", "res=8", "-o", str(out), "-q", *flag]) == 2, flag
         err = capsys.readouterr().err
-        assert f"rcq: error: {flag[0]} apply to a scan file" in err and "--raycast samples_per_voxel=8" in err, err
+        assert f"rcq: error: {flag[0]} applies to a scan file" in err and "--raycast samples_per_voxel=8" in err, err
         assert not out.exists()
     assert main(["render", iso, "-D", "res=8", "-o", str(tmp_path / "ok.exr"), "-q", "--raycast",
                  "samples_per_voxel=8"]) == 0
