@@ -10,6 +10,9 @@ the current variant.
 
 from __future__ import annotations
 
+import functools
+import threading
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -55,6 +58,15 @@ own (rcq.renderer.VolumeRenderer.backward).
 """
 
 
+def _one_thread_at_a_time(method):
+    """``method`` under the integrator's lock (see ``RaycastIntegrator.__init__``)."""
+    @functools.wraps(method)
+    def locked(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+    return locked
+
+
 if mi.variant() is None:
     raise ImportError("rcq's plugins derive from the variant's classes: set a variant first, "
                       "e.g. rcq.set_variant('llvm_ad_rgb')")
@@ -66,11 +78,16 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self.renderer = VolumeRenderer(RaycastOptions.parse(props))
+        # The renderer keeps the grids, caches and sensor of the scene it last traced: two Python threads
+        # rendering through one integrator (mi.render(scene, integrator=rc), or one scene's two sensors)
+        # take turns while they trace. The kernels are recorded then, and run outside the lock.
+        self._lock = threading.RLock()
 
     @property
     def options(self) -> RaycastOptions:
         return self.renderer.options
 
+    @_one_thread_at_a_time
     def set_options(self, **changes) -> None:
         """Change options by their XML names, validated as XML is: ``set_options(samples_per_voxel=8)``."""
         self.renderer.set_options(**changes)
@@ -98,6 +115,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             callback.put(name, new, flags)
         self.renderer.gradient_arrays = {k: v for k, v in self._traversed.items() if k in DIFFERENTIABLE}
 
+    @_one_thread_at_a_time
     def parameters_changed(self, keys=None) -> None:
         traversed = getattr(self, "_traversed", {})
         keys = list(traversed) if not keys else [k for k in keys if k in traversed]
@@ -162,6 +180,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 "(its gradient would be 0): differentiable are the grid's sigma_t.data and "
                 f"{', '.join('integrator.' + n for n in sorted(DIFFERENTIABLE))}; disable the others' gradients")
 
+    @_one_thread_at_a_time
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         """Forward mode: the image's derivative along the gradients set on the parameters
         (``dr.set_grad``), by forward-mode AD through the march (an evaluated loop)."""
@@ -178,6 +197,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 dr.forward_to(image)
         return dr.grad(image)  # outside suspend_grad, which reads gradients as zero
 
+    @_one_thread_at_a_time
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         """Reverse mode: ``grad_in`` (the image's adjoint) into the parameters' gradients, by the
         adjoint replay of :mod:`rcq.march.adjoint` (memory independent of the steps)."""
@@ -204,6 +224,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     #: tests only: a replay without the colour still to come (to show that the tests detect it)
     _drop_rest = False
 
+    @_one_thread_at_a_time
     def sample(self, scene, sampler, ray, medium=None, active=True):
         # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium)
         self.renderer.sensor = None

@@ -1,0 +1,72 @@
+r"""A Python scripter's review of rcq (review 19): Mitsuba the way notebooks and scripts use it, variant
+switches, ``mi.load_dict`` with Python values, several scenes and sensors, threads, films. Each test's
+docstring says what the user did, what happened before and what happens now (measured)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import mitsuba as mi
+import numpy as np
+
+from tests.conftest import grid_scene
+
+
+def _render_in_threads(jobs, renders=3):
+    """Run each ``job`` (a function returning an image) ``renders`` times in its own thread; the images
+    by (job, render) and the exceptions' messages (the innermost cause: mi.render wraps them)."""
+    images, errors = {}, []
+
+    def work(i):
+        try:
+            for j in range(renders):
+                images[(i, j)] = np.array(jobs[i]())
+        except Exception as exc:  # noqa: BLE001 (reported by the test)
+            while exc.__cause__ is not None:
+                exc = exc.__cause__
+            errors.append(f"{type(exc).__name__}: {exc}")
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(len(jobs))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return images, errors
+
+
+def test_two_threads_rendering_through_one_integrator_get_their_own_scenes_images():
+    r"""A scripter makes one integrator, ``rc = mi.load_dict({"type": "raycast", ...})`` (a TF,
+    ``order="pre"``), and renders two
+    volpath scenes with it from two Python threads (``mi.render(scene_i, integrator=rc)``), as Mitsuba's
+    own integrators allow. Before: the integrator keeps the grids and caches of the scene it last traced,
+    and the threads swapped them under each other: in 6 trials of 2 x 4 renders (8^3 and 12^3 grids,
+    16 x 16) 4 gave images off by up to 0.24 from the serial ones, silently, and 2 stopped with
+    ``ValueError: zip() argument 2 is longer than argument 1``; one scene's two threads got
+    ``SceneError: the gridvolume's y axis is not affine`` or a Dr.Jit ``forward_to`` error, the first
+    render's grid being built twice at once. Now the integrator's threads take turns while they trace
+    (the kernels run outside the lock): every image equals the serial one (max |diff| 5e-7, 0 errors
+    in the same 6 trials). Here the grid's rebuild is slowed by a sleep, which made every run fail
+    before."""
+    rng = np.random.default_rng(19)
+    scenes = [mi.load_dict(grid_scene(rng.random((n, n, n)) * 3, integrator={"type": "volpath"}, env=[1, 1, 1],
+                                        res=(16, 16)))
+              for n in (8, 12)]
+    raycast = {"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 1 1 0.5 0.2 0.3", "order": "pre"}
+    rc = mi.load_dict(raycast)
+    serial = [np.array(mi.render(s, integrator=mi.load_dict(raycast), seed=0)) for s in scenes]
+    assert abs(serial[0].mean() - serial[1].mean()) > 1e-3  # the two scenes' images differ
+
+    grids = rc.renderer.grids
+
+    def slow_grids(scene):  # widens the window in which another thread can swap the renderer's scene
+        out = grids(scene)
+        time.sleep(0.02)
+        return out
+
+    rc.renderer.grids = slow_grids
+    images, errors = _render_in_threads([lambda s=s: mi.render(s, integrator=rc, seed=0) for s in scenes])
+    assert errors == []
+    assert len(images) == 6
+    for (i, _), img in images.items():
+        assert np.abs(img - serial[i]).max() < 1e-5
