@@ -228,8 +228,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     def sample(self, scene, sampler, ray, medium=None, active=True):
         # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium)
         self.renderer.sensor = None
-        L, aovs = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium)
-        return L, mi.Bool(active), aovs
+        L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True)
+        return L, valid, aovs
 
     def aov_names(self):
         return self.renderer.aov_names()

@@ -318,8 +318,9 @@ def cmd_render(args) -> int:
 
 def _colour_and_opacity(scene, img):
     """The render's colour (Y made grey) and, found by the film's channel name, raycast's opacity AOV: what
-    ``--alpha`` writes. An ``rgba`` film's own alpha (Mitsuba's: 1 wherever a ray was traced) is not the
-    volume's opacity; without the AOV the colour alone goes on, and the writer says what is missing."""
+    ``--alpha`` writes. An ``rgba`` film's own alpha (Mitsuba's: 1 under a sky, else each sample's draw of
+    meeting the volume: noisy) is not the volume's opacity; without the AOV the colour alone goes on, and the
+    writer says what is missing."""
     import numpy
 
     from rcq.io import images as io

@@ -1071,7 +1071,9 @@ class VolumeRenderer:
     #: fold alone takes 16 ms against the gather adjoint's 39 ms
     explicit_fold = False
 
-    def sample(self, scene, ray, active=True, sampler=None, plan=None, camera_medium=_SENSORS):
+    def sample(self, scene, ray, active=True, sampler=None, plan=None, camera_medium=_SENSORS, alpha=False):
+        """``(L, aovs)`` of camera rays; ``alpha=True``: ``(L, aovs, valid)``, ``valid`` the mask Mitsuba's
+        render turns into an ``rgba`` film's A (see :meth:`alpha_mask`)."""
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium)
         back_to_front = self.options.compositing == "back_to_front"
         if self.count_samples:
@@ -1085,7 +1087,24 @@ class VolumeRenderer:
             if T is None:
                 raise OptionError("opacity_aov needs compositing='front_to_back' (back to front keeps no A)")
             aovs = [1.0 - T]
+        if alpha:
+            return L, aovs, self.alpha_mask(scene, T, active, sampler)
         return L, aovs
+
+    @staticmethod
+    def alpha_mask(scene, T, active, sampler):
+        """The sample's ``valid`` mask, which Mitsuba's render averages into an alpha channel (A of an
+        ``rgba`` or ``luminance_alpha`` film), by volpath's rule: every sample where the scene has an
+        environment emitter (it is seen through the volume), else the samples whose ray meets the volume,
+        drawn with the volume's opacity 1 - T as probability (volpath's: a real interaction), so that A's
+        expectation is the opacity that the ``opacity_aov`` gives exactly. Back to front (no T) or without a
+        sampler: every sample."""
+        if scene.environment() is not None or T is None or sampler is None:
+            return mi.Bool(active)
+        sensors = scene.sensors()
+        if sensors and not any(mi.has_flag(s.film().flags(), mi.FilmFlags.Alpha) for s in sensors):
+            return mi.Bool(active)  # no film takes A: no draw (a camera given to mi.render: one is drawn)
+        return mi.Bool(active) & (sampler.next_1d(active) < 1.0 - T)
 
     def aov_names(self) -> list[str]:
         return ["opacity"] if self.options.opacity_aov else []

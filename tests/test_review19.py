@@ -70,3 +70,43 @@ def test_two_threads_rendering_through_one_integrator_get_their_own_scenes_image
     assert len(images) == 6
     for (i, _), img in images.items():
         assert np.abs(img - serial[i]).max() < 1e-5
+
+
+def _no_sky_scene(integrator, pixel_format="rgba", env=None, spp=64):
+    """A 16 x 16 orthographic view twice as wide as a grid cube (its corners miss the volume), no
+    environment emitter unless ``env``."""
+    rng = np.random.default_rng(7)
+    sensor = {"type": "orthographic", "film": {"type": "hdrfilm", "width": 16, "height": 16,
+                                               "pixel_format": pixel_format, "rfilter": {"type": "box"}},
+              "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
+              @ mi.ScalarTransform4f().scale([1.6, 1.6, 1]),
+              "sampler": {"type": "independent", "sample_count": spp}}
+    return mi.load_dict(grid_scene(rng.random((8, 8, 8)), integrator=integrator, sensor=sensor, env=env))
+
+
+def test_an_rgba_films_alpha_without_a_sky_is_the_volumes_coverage_as_volpaths():
+    r"""A scripter renders a volume with no environment emitter on a film with ``pixel_format="rgba"``
+    to lay the image over a background of their own (``mi.util.write_bitmap("x.png", img)``). Before:
+    raycast's A was 1 in every pixel, also where the rays miss the volume (16 x 16, the corners outside
+    the grid's cube, 64 spp: A's mean 1.0), where volpath's is 0 there and 0.2498 on average (the share
+    of samples that met the medium): the PNG was opaque black around the volume. Now A follows volpath's
+    rule: 1 with an environment emitter, else a sample counts with the volume's opacity 1 - T as
+    probability: A is 0 where the rays miss the volume, its mean 0.2501 against volpath's 0.2498 and
+    the opacity AOV's 0.2491 (at 1024 spp within 0.039 of the AOV in every pixel); R, G, B are the RGB
+    film's, bit for bit (the draw comes after the march)."""
+    rc = {"type": "raycast", "opacity_aov": True}
+    img = np.array(mi.render(_no_sky_scene(rc), seed=0))
+    alpha, opacity = img[..., 3], img[..., 4]
+    assert alpha[0, 0] == 0.0 and alpha[-1, -1] == 0.0 and opacity[0, 0] == 0.0   # rays that miss the volume
+    assert alpha.max() > 0.3                                                    # it is seen
+    assert abs(alpha.mean() - opacity.mean()) < 0.01
+    volpath = np.array(mi.render(_no_sky_scene({"type": "volpath"}), seed=0))[..., 3]
+    assert volpath[0, 0] == 0.0 and abs(alpha.mean() - volpath.mean()) < 0.01
+    # the colour: the RGB film's image, bit for bit
+    rgb = np.array(mi.render(_no_sky_scene({"type": "raycast"}, pixel_format="rgb"), seed=0))
+    assert np.array_equal(img[..., :3], rgb)
+    # converges to the opacity (each pixel a mean of Bernoulli draws: 0.0156 standard deviation at most)
+    hi = np.array(mi.render(_no_sky_scene(rc, spp=1024), seed=1))
+    assert np.abs(hi[..., 3] - hi[..., 4]).max() < 0.06
+    # with a sky, every sample counts, as volpath's
+    assert np.all(np.array(mi.render(_no_sky_scene(rc, env=[1, 1, 1]), seed=0))[..., 3] == 1.0)
