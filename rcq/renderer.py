@@ -342,6 +342,10 @@ class VolumeRenderer:
         self._volume_caches = [self.caches]
         #: physical mode's skip flags for gradients (their own rule: rcq.march.skip, "Gradients")
         self._gradient_skip = Cache()
+        #: (grid key, state) of the scene traced before the current one (:meth:`_scene_state`): one
+        #: integrator rendering two scenes in turn (``mi.render(scene, integrator=rc)``) takes each one's
+        #: grids and caches back instead of rebuilding them
+        self._other_scene = None
         #: When True, each render keeps the per-ray sample counts in
         #: ``last_steps`` (evaluated with the image, in the same kernel).
         self.count_samples = False
@@ -397,6 +401,13 @@ class VolumeRenderer:
         key = (id(scene), tuple(tuple(np.array(t, dtype=np.float64).ravel().tolist())  # a Float or an rgb
                                 if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
                                 else t.array.index for t in tensors), constants, boxes)
+        if self._grid is not None and key != self._grid_key and key[0] != self._grid_key[0]:
+            # another scene: the current one's state is kept aside, the other's taken back if it is unchanged
+            other, self._other_scene = self._other_scene, (self._grid_key, self._scene_state())
+            if other is not None and other[0] == key:
+                self._set_scene_state(other[1])
+            else:
+                self._set_scene_state(None)
         if self._grid is None or key != self._grid_key:
             # the same scene with new data: its gridvolumes' placements are kept (rcq.volume.grid._rebound)
             previous = self._grids if self._grid_key is not None and key[0] == self._grid_key[0] else None
@@ -425,6 +436,19 @@ class VolumeRenderer:
             if g.data_format != self.options.data_format:
                 g.store(self.options.data_format)
         return self._grids
+
+    def _scene_state(self) -> tuple:
+        """What :meth:`grids` keeps of the scene it last read: its grids and their caches."""
+        return (self._grid, self._grids, self._grid_key, self._box_path, self.caches, self._volume_caches,
+                self._gradient_skip)
+
+    def _set_scene_state(self, state) -> None:
+        """A :meth:`_scene_state` back; None: none (new, empty caches: the kept state's stay its own)."""
+        if state is None:
+            self.caches = {name: Cache() for name in CACHES}
+            state = (None, [], None, True, self.caches, [self.caches], Cache())
+        (self._grid, self._grids, self._grid_key, self._box_path, self.caches, self._volume_caches,
+         self._gradient_skip) = state
 
     def _check_volume_tf(self, grids) -> None:
         """``volume_tf`` names shapes of this scene, and every volume is in the same mode."""
