@@ -2,7 +2,29 @@
 
 ``import rcq`` finds a usable libLLVM for Dr.Jit (see :mod:`rcq.backend`),
 then registers the ``raycast`` integrator for the current Mitsuba variant and
-again after every later ``mi.set_variant``.
+again after every later ``mi.set_variant`` (JIT variants, ``llvm_*`` and
+``cuda_*``; a scene loaded in a ``scalar_*`` one is refused, naming them).
+
+In a script or a notebook:
+
+>>> import rcq, rcq.scenes
+>>> import mitsuba as mi
+>>> rcq.set_variant("llvm_ad_rgb")       # mi.set_variant works too; rcq's says what is missing
+'llvm_ad_rgb'
+>>> scene = mi.load_file(rcq.scenes.path("demo.xml"), res="32")   # a bundled scene, its data made once
+>>> mi.render(scene, spp=4).shape
+(32, 32, 3)
+>>> scene.integrator().set_options(samples_per_voxel=8)            # the XML names, validated
+>>> rc = mi.load_dict({"type": "raycast", "tf": "window", "tf_lo": 0.3, "tf_hi": 0.8, "opacity_aov": True})
+>>> mi.render(scene, integrator=rc).shape                         # another raycast over the same scene
+(32, 32, 4)
+
+Every option with its type, range and default: ``help(scene.integrator())``
+(the table of :data:`rcq.options.OPTIONS`; the README has the same). Bad input
+raises :class:`OptionError`, :class:`SceneError` or :class:`BackendError`
+(each a :class:`RcqError`; inside ``mi.render`` as the cause of Mitsuba's
+error). Also: :func:`composite` (your own sample sequences composited as the
+ray caster does), :mod:`rcq.scenes` (the bundled scenes), ``rcq --help``.
 """
 
 import importlib.util as _util
@@ -56,7 +78,10 @@ __all__ = [
 
 
 def set_variant(variant: str | None = None) -> str:
-    """Select a JIT Mitsuba variant (default ``llvm_ad_rgb``) with clear errors."""
+    """Select a JIT Mitsuba variant, as ``mi.set_variant`` does, and return its name: ``variant``, else
+    ``$RCQ_VARIANT``, else ``llvm_ad_rgb``. A variant that is not in the build, not a JIT variant, or whose
+    backend cannot start (no libLLVM 17+, no CUDA GPU) raises :class:`BackendError` saying what to use or
+    install, where Mitsuba would fail later or abort."""
     return _backend.set_variant(variant)
 
 

@@ -155,3 +155,21 @@ def test_one_integrator_rendering_two_scenes_in_turn_keeps_each_ones_grid():
     new = np.array(mi.render(a, integrator=rc, seed=0))
     assert rc.renderer._grid is not kept["a"][0]
     assert np.array_equal(new, own(a)) and not np.array_equal(new, refs["a"])
+
+
+def test_help_rcq_shows_a_scripter_how_to_start_and_its_example_runs():
+    r"""A scripter's first ``help(rcq)`` in a notebook. Before: three lines on libLLVM and registration,
+    no example, no word on where the options are listed or what errors to catch (``rcq.set_variant``'s
+    help: one line, not saying it returns the variant or reads ``$RCQ_VARIANT``). Now the package's
+    docstring holds a session that runs as written (8 doctest examples: set the variant, load a bundled
+    scene, render, set options, another raycast over the same scene), points to
+    ``help(scene.integrator())`` for the options and names the errors; ``set_variant`` says its default,
+    return value and errors."""
+    import doctest
+
+    import rcq
+
+    result = doctest.testmod(rcq, optionflags=doctest.ELLIPSIS, verbose=False)
+    assert result.failed == 0 and result.attempted >= 6
+    assert "help(scene.integrator())" in rcq.__doc__ and "OptionError" in rcq.__doc__
+    assert "RCQ_VARIANT" in rcq.set_variant.__doc__ and "BackendError" in rcq.set_variant.__doc__
