@@ -10,6 +10,7 @@ the current variant.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import threading
 
@@ -235,7 +236,31 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         return self.renderer.aov_names()
 
     def to_string(self):
-        return f"RaycastIntegrator[{self.renderer.options}]"
+        """Mitsuba's layout (``print(scene)``, ``print(integrator)``): the options given, one a line, their
+        defaults left out; numbers as float32 holds them (a value set through ``mi.traverse``: 0.3, not
+        0.30000001192092896), a multi-line XML string (``tf_points``) on one line."""
+        opts = self.renderer.options
+        lines = [f"  {k} = {_shown(opts.values[k])}" for k in sorted(opts._given)]
+        return "RaycastIntegrator[\n" + ",\n".join(lines) + "\n]" if lines else "RaycastIntegrator[]"
+
+
+def _shown(value) -> str:
+    """An option's value for :meth:`RaycastIntegrator.to_string`."""
+    if isinstance(value, str):
+        return repr(" ".join(value.split()))
+    if isinstance(value, bool) or value is None:
+        return repr(value)
+    if isinstance(value, (int, float, np.floating, np.integer)):
+        return f"{float(value):.7g}" if isinstance(value, (float, np.floating)) else str(int(value))
+    if isinstance(value, (tuple, list)):
+        return "(" + ", ".join(_shown(v) for v in value) + ")"
+    if isinstance(value, np.ndarray):
+        rows = np.atleast_2d(value)
+        return repr("; ".join(" ".join(f"{float(x):.7g}" for x in row) for row in rows))
+    if dataclasses.is_dataclass(value):  # a TF object (given, or rebuilt by params.update())
+        shown = [f"{f.name}={_shown(getattr(value, f.name))}" for f in dataclasses.fields(value)]
+        return f"{getattr(value, 'kind', type(value).__name__)}({', '.join(shown)})"
+    return repr(value)
 
 
 #: traversed values that gradients reach (mi.ParamFlags.Differentiable)

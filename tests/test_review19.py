@@ -173,3 +173,29 @@ def test_help_rcq_shows_a_scripter_how_to_start_and_its_example_runs():
     assert result.failed == 0 and result.attempted >= 6
     assert "help(scene.integrator())" in rcq.__doc__ and "OptionError" in rcq.__doc__
     assert "RCQ_VARIANT" in rcq.set_variant.__doc__ and "BackendError" in rcq.set_variant.__doc__
+
+
+def test_print_of_a_scene_shows_raycast_as_mitsuba_shows_its_plugins():
+    r"""A scripter prints the scene (``print(scene)``) or its integrator in a notebook. Before: one line of
+    467 characters for the demo scene's raycast, ``RaycastIntegrator[RaycastOptions(..., tf_points='0.00
+    0.0 0.0 0.0 0.0;                                        0.12 ...')]``, with 100 runs of spaces
+    from the XML's line breaks; after a window TF's ``tf_lo`` was set through ``mi.traverse``,
+    ``tf=WindowTF(lo=0.30000001192092896, ..., color=(np.float64(1.0), ...))``. Now Mitsuba's layout:
+    one option a line (the ones given), the XML string on one line (282 characters, no run of spaces
+    but the indentation), numbers as float32 holds them (``tf = window(lo=0.3, hi=0.5, color=(1, 0.5,
+    0.2), ...)``)."""
+    import rcq.scenes
+
+    scene = mi.load_file(rcq.scenes.path("demo.xml"), res="8")
+    text = str(scene.integrator())
+    lines = text.splitlines()
+    assert lines[0] == "RaycastIntegrator[" and lines[-1] == "]"
+    assert any(line.startswith("  tf_points = '0.00 0.0 0.0 0.0 0.0; 0.12 0.1 0.2 0.6 0.0; ") for line in lines)
+    assert all("  " not in line.strip() for line in lines)
+    assert "RaycastIntegrator[" in str(scene)
+    rc = mi.load_dict({"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 0.5, "tf_color": [1, 0.5, 0.2]})
+    params = mi.traverse(rc)
+    params["tf_lo"] = 0.3
+    params.update()
+    assert "  tf = window(lo=0.3, hi=0.5, color=(1, 0.5, 0.2), alpha=1, outside_color=(0, 0, 0))" in str(rc)
+    assert str(mi.load_dict({"type": "raycast"})) == "RaycastIntegrator[]"
