@@ -20,6 +20,8 @@ medium's grid.
 
 from __future__ import annotations
 
+import threading
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -61,8 +63,15 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         self._key = None
         self._scene = None  # the scene warned about shapes not drawn
         self._box = True
+        # the grids of the scene last rendered are kept: two Python threads rendering through one
+        # integrator take turns (as raycast's)
+        self._lock = threading.Lock()
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
+        with self._lock:
+            return self._sample(scene, sampler, ray, medium, active)
+
+    def _sample(self, scene, sampler, ray, medium=None, active=True):
         # what params.update() can change is read anew (as raycast does): the shapes' boxes (a shape moved
         # or resized), the media's data arrays (a new array, a new JIT index) and their scale
         key = _scene_key(scene)

@@ -199,3 +199,38 @@ def test_print_of_a_scene_shows_raycast_as_mitsuba_shows_its_plugins():
     params.update()
     assert "  tf = window(lo=0.3, hi=0.5, color=(1, 0.5, 0.2), alpha=1, outside_color=(0, 0, 0))" in str(rc)
     assert str(mi.load_dict({"type": "raycast"})) == "RaycastIntegrator[]"
+
+
+
+def test_two_threads_rendering_through_one_exact_reference_get_their_own_scenes_images(monkeypatch):
+    r"""The same as raycast's (above) with the exact absorption reference ``{"type": "rcq_exact"}``: one
+    integrator, two volpath scenes (8^3 and 12^3 grids, 8 x 8), two threads a scene, 6 renders each.
+    Before: it keeps the grids of the scene it last rendered (its key set before the grids are read), and
+    a thread took the other scene's grids, images off by 0.094 from the serial ones, or two threads read
+    grids at once and Dr.Jit stopped one with ``drjit.forward_to(): the argument does not depend on the
+    input variable(s)`` (5 runs of 5 failed, the grid search slowed by sleeps). Now the threads take
+    turns in ``sample``: every image is the serial one (3 runs of 3)."""
+    import rcq.plugins.exact
+
+    rng = np.random.default_rng(23)
+    scenes = [mi.load_dict(grid_scene(rng.random((n, n, n)) * 3, integrator={"type": "volpath"}, env=[1, 1, 1],
+                                      res=(8, 8)))
+              for n in (8, 12)]
+    serial = [np.array(mi.render(s, integrator=mi.load_dict({"type": "rcq_exact"}), seed=0)) for s in scenes]
+    assert abs(serial[0].mean() - serial[1].mean()) > 1e-3
+    find = rcq.plugins.exact.find_grids
+
+    def slow_find(*args, **kwargs):  # the other threads run while one reads its scene's grids
+        time.sleep(0.02)
+        out = find(*args, **kwargs)
+        time.sleep(0.02)
+        return out
+
+    monkeypatch.setattr(rcq.plugins.exact, "find_grids", slow_find)
+    exact = mi.load_dict({"type": "rcq_exact"})
+    which = [0, 1, 0, 1]  # two threads a scene
+    images, errors = _render_in_threads([lambda s=scenes[i]: mi.render(s, integrator=exact, seed=0) for i in which],
+                                        renders=6)
+    assert errors == [] and len(images) == 24
+    for (t, _), img in images.items():
+        assert np.abs(img - serial[which[t]]).max() < 1e-6
