@@ -89,7 +89,8 @@ OPTIONS: tuple[Option, ...] = (
            "file relative to the scene", affects=_TF),
     Option("tf_points", "string", None,
            "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing, colour and "
-           "opacity per voxel length in [0, 1]", affects=_TF),
+           "opacity per voxel length in [0, 1] (a string in `mi.load_dict` too, which refuses a list or an "
+           "array: `\"; \".join(\" \".join(map(str, row)) for row in points)`)", affects=_TF),
     Option("tf_lo", "float", None, "lower end of a `window` TF's window (at most `tf_hi`)", affects=_TF,
            traverse=True),
     Option("tf_hi", "float", None, "upper end of a `window` TF's window", affects=_TF, traverse=True),
@@ -167,8 +168,11 @@ OPTIONS: tuple[Option, ...] = (
     Option("volume_tf", "string", None,
            "several volumes: a JSON object from a volume's shape id to its own TF options (`tf` and `tf_*`, "
            "or a `.json` TF file name), replacing the integrator's TF for that volume; the others use the "
-           "integrator's"),
-    Option("opacity_aov", "boolean", False, "also output the volume's opacity 1 - T as a channel after R, G, B"),
+           "integrator's (in `mi.load_dict`: `json.dumps({...})`; a dict there is read as a nested plugin, "
+           "\"missing 'type' attribute\")"),
+    Option("opacity_aov", "boolean", False,
+           "also output the volume's opacity 1 - T as a channel after R, G, B (and an `rgba` film's A, which is "
+           "Mitsuba's: README, \"What raycast reads\")"),
     Option("error_target", "float", 0.0,
            "0 = the uniform rate `samples_per_voxel`; > 0: the largest error of a pixel against the converged "
            "image, in output units (1/255 = one 8-bit LSB): each ray's step is chosen from a bound on the "

@@ -234,3 +234,31 @@ def test_two_threads_rendering_through_one_exact_reference_get_their_own_scenes_
     assert errors == [] and len(images) == 24
     for (t, _), img in images.items():
         assert np.abs(img - serial[which[t]]).max() < 1e-6
+
+
+def test_the_options_listing_says_how_to_give_a_tf_and_volume_tfs_from_python():
+    r"""A scripter gives raycast's options in ``mi.load_dict`` as Python values. ``"tf_points": [[0, 0, 0,
+    0, 0], [1, 1, 1, 1, 1]]`` (or a NumPy array) stops in Mitsuba's parser with ``could not assign an object
+    of type 'list' to key 'tf_points'``, and ``"volume_tf": {"cube": {...}}`` with ``[integrator.volume_tf]
+    missing 'type' attribute`` (a dict is a nested plugin there), before raycast sees them; the options
+    listing (``help(integrator)``, the README's table) said neither what to give instead. Now it does:
+    the string form built from the rows, and ``json.dumps({...})``; both render as the listing says. The
+    opacity AOV's entry says it comes after an ``rgba`` film's A too (R, G, B, A, opacity)."""
+    import json
+
+    import rcq.plugins.raycast
+    from rcq.options import BY_NAME
+
+    table = rcq.plugins.raycast.RaycastIntegrator.__doc__
+    assert "json.dumps" in BY_NAME["volume_tf"].doc and "json.dumps" in table
+    assert '"; ".join(" ".join(map(str, row)) for row in points)' in BY_NAME["tf_points"].doc
+    points = np.array([[0, 0, 0, 0, 0], [0.5, 1, 0.5, 0.2, 0.3], [1, 1, 1, 1, 0.8]])
+    data = np.random.default_rng(1).random((8, 8, 8))
+    tf_points = "; ".join(" ".join(map(str, row)) for row in points)  # as the listing says
+    a = np.array(mi.render(mi.load_dict(grid_scene(data, integrator={"type": "raycast", "tf": "linear",
+                                                                     "tf_points": tf_points})), seed=0))
+    volume_tf = json.dumps({"cube": {"tf": "linear", "tf_points": tf_points}})
+    b = np.array(mi.render(mi.load_dict(grid_scene(data, integrator={"type": "raycast", "volume_tf": volume_tf})),
+                           seed=0))
+    assert a.max() > 0.05 and np.array_equal(a, b)
+    assert "rgba" in BY_NAME["opacity_aov"].doc
