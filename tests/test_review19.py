@@ -262,3 +262,40 @@ def test_the_options_listing_says_how_to_give_a_tf_and_volume_tfs_from_python():
                            seed=0))
     assert a.max() > 0.05 and np.array_equal(a, b)
     assert "rgba" in BY_NAME["opacity_aov"].doc
+
+
+def test_a_sweep_on_a_worker_with_several_threads_equals_the_serial_run(tmp_path):
+    r"""A scripter follows the README's cluster recipe, ``SLURMCluster(cores=8, processes=1)``: each worker
+    process runs 8 Dask threads, and ``rcq sweep ... --scheduler ADDRESS`` sends it the sweep's tasks.
+    Before: tasks of one kept scene ran at once in the worker's threads, each setting its options on the
+    shared scene and rendering it, so a render took another task's settings: on one worker of 4 threads
+    (loopback), 8 of the 12 images of a 6 x 2 sweep differed from the serial run's (max |diff| 0.85),
+    silently, under the right names. (A turntable's frames set the camera the same way.) Now a worker
+    process runs one task at a time (each render uses all of Dr.Jit's threads anyway): every image equals
+    the serial one, bit for bit."""
+    import logging
+    import os
+    import warnings
+
+    from distributed import LocalCluster
+
+    import rcq.scenes
+    from rcq import io
+    from rcq.analysis.sweep import run_sweep
+
+    params = [("samples_per_voxel", ["0.5", "1", "2", "3", "4", "6"]), ("shading", ["none", "phong"])]
+    kw = dict(defines={"res": "20"}, spp=1)
+    scene = rcq.scenes.path("iso.xml")
+    run_sweep(scene, params, str(tmp_path / "serial"), progress=lambda line: None, **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        with LocalCluster(n_workers=1, threads_per_worker=4, processes=True, host="127.0.0.1",
+                          dashboard_address=None, silence_logs=logging.CRITICAL) as c:
+            run_sweep(scene, params, str(tmp_path / "threads"), progress=lambda line: None,
+                      scheduler=c.scheduler_address, **kw)
+    names = sorted(n for n in os.listdir(tmp_path / "serial") if n.endswith(".exr"))
+    assert len(names) == 12
+    images = {n: io.read_exr(str(tmp_path / "serial" / n)) for n in names}
+    assert len({img.tobytes() for img in images.values()}) == 12  # every setting changes the pixels
+    for n in names:
+        np.testing.assert_array_equal(io.read_exr(str(tmp_path / "threads" / n)), images[n])

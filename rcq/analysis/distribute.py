@@ -40,6 +40,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import os
+import threading
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator
@@ -52,6 +53,10 @@ SCENES_KEPT = 2
 # -- worker state --------------------------------------------------------------------------------------------
 # One dictionary per process: the client's for the serial path, each worker's own on a cluster.
 STATE: dict = {"setup": None, "cache": collections.OrderedDict(), "loads": 0, "tasks": 0}
+#: One task at a time in a process: a worker with several Dask threads (dask-jobqueue's ``cores`` per process)
+#: would run tasks that set options or a camera on one kept scene and render it concurrently, each the other's
+#: settings; each render uses all of Dr.Jit's threads anyway.
+TASK_LOCK = threading.Lock()
 
 
 def cores() -> int:
@@ -138,9 +143,10 @@ def probe(spec: dict) -> dict:
 
 
 def _on_worker(fn: Callable, setup: dict | None, spec: dict):
-    _setup(setup)
-    STATE["tasks"] += 1
-    return fn(spec)
+    with TASK_LOCK:
+        _setup(setup)
+        STATE["tasks"] += 1
+        return fn(spec)
 
 
 # -- executors -------------------------------------------------------------------------------------------------
