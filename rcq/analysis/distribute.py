@@ -56,7 +56,7 @@ STATE: dict = {"setup": None, "cache": collections.OrderedDict(), "loads": 0, "t
 #: One task at a time in a process: a worker with several Dask threads (dask-jobqueue's ``cores`` per process)
 #: would run tasks that set options or a camera on one kept scene and render it concurrently, each the other's
 #: settings; each render uses all of Dr.Jit's threads anyway.
-TASK_LOCK = threading.Lock()
+TASK_LOCK = threading.RLock()  # re-entrant: a task may run tasks of its own in this process
 
 
 def cores() -> int:
