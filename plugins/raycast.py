@@ -10,6 +10,10 @@ the current variant.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import threading
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -55,6 +59,15 @@ own (rcq.renderer.VolumeRenderer.backward).
 """
 
 
+def _one_thread_at_a_time(method):
+    """``method`` under the integrator's lock (see ``RaycastIntegrator.__init__``)."""
+    @functools.wraps(method)
+    def locked(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+    return locked
+
+
 if mi.variant() is None:
     raise ImportError("rcq's plugins derive from the variant's classes: set a variant first, "
                       "e.g. rcq.set_variant('llvm_ad_rgb')")
@@ -66,11 +79,16 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self.renderer = VolumeRenderer(RaycastOptions.parse(props))
+        # The renderer keeps the grids, caches and sensor of the scene it last traced: two Python threads
+        # rendering through one integrator (mi.render(scene, integrator=rc), or one scene's two sensors)
+        # take turns while they trace. The kernels are recorded then, and run outside the lock.
+        self._lock = threading.RLock()
 
     @property
     def options(self) -> RaycastOptions:
         return self.renderer.options
 
+    @_one_thread_at_a_time
     def set_options(self, **changes) -> None:
         """Change options by their XML names, validated as XML is: ``set_options(samples_per_voxel=8)``."""
         self.renderer.set_options(**changes)
@@ -98,6 +116,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             callback.put(name, new, flags)
         self.renderer.gradient_arrays = {k: v for k, v in self._traversed.items() if k in DIFFERENTIABLE}
 
+    @_one_thread_at_a_time
     def parameters_changed(self, keys=None) -> None:
         traversed = getattr(self, "_traversed", {})
         keys = list(traversed) if not keys else [k for k in keys if k in traversed]
@@ -162,6 +181,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 "(its gradient would be 0): differentiable are the grid's sigma_t.data and "
                 f"{', '.join('integrator.' + n for n in sorted(DIFFERENTIABLE))}; disable the others' gradients")
 
+    @_one_thread_at_a_time
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         """Forward mode: the image's derivative along the gradients set on the parameters
         (``dr.set_grad``), by forward-mode AD through the march (an evaluated loop)."""
@@ -178,6 +198,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 dr.forward_to(image)
         return dr.grad(image)  # outside suspend_grad, which reads gradients as zero
 
+    @_one_thread_at_a_time
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         """Reverse mode: ``grad_in`` (the image's adjoint) into the parameters' gradients, by the
         adjoint replay of :mod:`rcq.march.adjoint` (memory independent of the steps)."""
@@ -204,17 +225,42 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     #: tests only: a replay without the colour still to come (to show that the tests detect it)
     _drop_rest = False
 
+    @_one_thread_at_a_time
     def sample(self, scene, sampler, ray, medium=None, active=True):
         # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium)
         self.renderer.sensor = None
-        L, aovs = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium)
-        return L, mi.Bool(active), aovs
+        L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True)
+        return L, valid, aovs
 
     def aov_names(self):
         return self.renderer.aov_names()
 
     def to_string(self):
-        return f"RaycastIntegrator[{self.renderer.options}]"
+        """Mitsuba's layout (``print(scene)``, ``print(integrator)``): the options given, one a line, their
+        defaults left out; numbers as float32 holds them (a value set through ``mi.traverse``: 0.3, not
+        0.30000001192092896), a multi-line XML string (``tf_points``) on one line."""
+        opts = self.renderer.options
+        lines = [f"  {k} = {_shown(opts.values[k])}" for k in sorted(opts._given)]
+        return "RaycastIntegrator[\n" + ",\n".join(lines) + "\n]" if lines else "RaycastIntegrator[]"
+
+
+def _shown(value) -> str:
+    """An option's value for :meth:`RaycastIntegrator.to_string`."""
+    if isinstance(value, str):
+        return repr(" ".join(value.split()))
+    if isinstance(value, bool) or value is None:
+        return repr(value)
+    if isinstance(value, (int, float, np.floating, np.integer)):
+        return f"{float(value):.7g}" if isinstance(value, (float, np.floating)) else str(int(value))
+    if isinstance(value, (tuple, list)):
+        return "(" + ", ".join(_shown(v) for v in value) + ")"
+    if isinstance(value, np.ndarray):
+        rows = np.atleast_2d(value)
+        return repr("; ".join(" ".join(f"{float(x):.7g}" for x in row) for row in rows))
+    if dataclasses.is_dataclass(value):  # a TF object (given, or rebuilt by params.update())
+        shown = [f"{f.name}={_shown(getattr(value, f.name))}" for f in dataclasses.fields(value)]
+        return f"{getattr(value, 'kind', type(value).__name__)}({', '.join(shown)})"
+    return repr(value)
 
 
 #: traversed values that gradients reach (mi.ParamFlags.Differentiable)
