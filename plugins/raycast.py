@@ -20,7 +20,7 @@ import numpy as np
 
 from rcq.errors import OptionError
 from rcq.options import RaycastOptions, plugin_table
-from rcq.renderer import VolumeRenderer
+from rcq.renderer import VolumeRenderer, refuse_spectral
 
 _DOC = r"""
 Emission-absorption ray casting through a scene's grid volume (rcq).
@@ -78,7 +78,9 @@ VARIANT = mi.variant()
 class RaycastIntegrator(mi.SamplingIntegrator):
     def __init__(self, props: mi.Properties):
         super().__init__(props)
-        self.renderer = VolumeRenderer(RaycastOptions.parse(props))
+        options = RaycastOptions.parse(props)
+        refuse_spectral(options)  # a TF in a spectral variant: refused at load, not at the first render
+        self.renderer = VolumeRenderer(options)
         # The renderer keeps the grids, caches and sensor of the scene it last traced: two Python threads
         # rendering through one integrator (mi.render(scene, integrator=rc), or one scene's two sensors)
         # take turns while they trace. The kernels are recorded then, and run outside the lock.

@@ -67,6 +67,15 @@ def _rgb_only() -> None:
             "Physical mode without scattering (albedo 0) renders in spectral variants")
 
 
+def refuse_spectral(opts) -> None:
+    """At load (and on ``set_options``): in a spectral variant, options that need RGB colours (a TF,
+    back-to-front compositing, whose background is a colour) are refused by :func:`_rgb_only` then, not
+    at the first ``mi.render`` (where Mitsuba wraps the error in its own "error while performing a custom
+    differentiable operation"). Single scattering is the medium's albedo: known at render only."""
+    if opts.tf is not None or opts.compositing == "back_to_front":
+        _rgb_only()
+
+
 def _to_color(spec):
     """The variant's spectrum -> ``mi.Color3f`` (mono: grey)."""
     _rgb_only()
@@ -371,7 +380,9 @@ class VolumeRenderer:
 
     def set_options(self, **changes) -> None:
         """Change options by their XML names (validated as XML is)."""
-        self.options = self.options.with_(**changes)
+        options = self.options.with_(**changes)
+        refuse_spectral(options)
+        self.options = options
 
     def grid(self, scene) -> Grid:
         """The scene's (first) grid, rebuilt when the scene or its data changed."""

@@ -116,18 +116,23 @@ def test_spectral_variants_render_physical_absorption_and_refuse_rgb_colours():
         # through the ball every ray keeps exp(-SIGMA R) of it
         assert abs(sky.mean() - 1.0) < 0.05
         assert abs(inside.mean() / sky.mean() - math.exp(-SIGMA * R)) < 0.02
-        tf = mi.load_dict({"type": "scene", "integrator": {"type": "raycast", "tf": "window", "tf_lo": 0.1,
-                                                            "tf_hi": 0.9},
-                           "cam": {"type": "perspective", "film": _film(4),
-                                   "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])},
-                           "ball": {"type": "sphere", "bsdf": {"type": "null"},
-                                    "interior": {"type": "homogeneous", "sigma_t": 0.5, "albedo": 0.0}}})
-        with pytest.raises(Exception) as info:
-            mi.render(tf, spp=1)
+        # A TF scene is refused when it loads (before: at the first mi.render, inside Mitsuba's "error while
+        # performing a custom differentiable operation"), as every other bad option is: Mitsuba's parser
+        # carries the OptionError's text
+        with pytest.raises(RuntimeError) as info:
+            mi.load_dict({"type": "scene", "integrator": {"type": "raycast", "tf": "window", "tf_lo": 0.1,
+                                                           "tf_hi": 0.9},
+                          "cam": {"type": "perspective", "film": _film(4),
+                                  "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])},
+                          "ball": {"type": "sphere", "bsdf": {"type": "null"},
+                                   "interior": {"type": "homogeneous", "sigma_t": 0.5, "albedo": 0.0}}})
+        msg = str(info.value)
+        assert "OptionError" in msg and "llvm_ad_spectral" in msg and "llvm_ad_rgb" in msg, msg
+        # and so is switching a loaded physical scene's integrator to a TF
         from rcq.errors import OptionError
 
-        inner = _cause(info.value)
-        assert isinstance(inner, OptionError) and "llvm_ad_spectral" in str(inner) and "llvm_ad_rgb" in str(inner)
+        with pytest.raises(OptionError, match="llvm_ad_spectral"):
+            scene.integrator().set_options(tf="window", tf_lo=0.1, tf_hi=0.9)
     finally:
         rcq.set_variant("llvm_ad_rgb")
 
