@@ -5,7 +5,7 @@
     <default name="res" value="64"/>
     <default name="scale" value="6"/>
     <default name="integrator" value="raycast"/>
-    <integrator type="$integrator"/>
+    <integrator type="$integrator" id="integrator"/>
 
     <sensor type="perspective">
         <float name="fov" value="40"/>

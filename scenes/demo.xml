@@ -10,7 +10,7 @@
     <default name="f" value="2"/>
     <default name="integrator" value="raycast"/>
 
-    <integrator type="$integrator">
+    <integrator type="$integrator" id="integrator">
         <float name="samples_per_voxel" value="$f"/>
         <string name="shading" value="$shading"/>
         <string name="order" value="$order"/>

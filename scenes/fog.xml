@@ -11,7 +11,7 @@
     <default name="rounding" value="nearest"/>
     <default name="storage" value="0"/>
     <default name="encoding" value="linear"/>
-    <integrator type="raycast">
+    <integrator type="raycast" id="integrator">
         <string name="order" value="$order"/>
         <float name="samples_per_voxel" value="$f"/>
         <string name="compositing" value="$compositing"/>

@@ -8,7 +8,7 @@
     <default name="order" value="post"/>
     <default name="lo" value="49.5"/>
     <default name="hi" value="50.5"/>
-    <integrator type="raycast">
+    <integrator type="raycast" id="integrator">
         <string name="order" value="$order"/>
         <float name="samples_per_voxel" value="$f"/>
         <string name="shading" value="$shading"/>

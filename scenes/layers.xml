@@ -7,7 +7,7 @@
     <default name="order" value="post"/>
     <default name="lo" value="69.2"/>
     <default name="hi" value="70.8"/>
-    <integrator type="raycast">
+    <integrator type="raycast" id="integrator">
         <string name="order" value="$order"/>
         <float name="samples_per_voxel" value="$f"/>
         <float name="termination" value="0"/>

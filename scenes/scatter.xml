@@ -10,7 +10,7 @@
     <default name="max_depth" value="2"/>
     <default name="albedo" value="0.8"/>
     <default name="g" value="0.3"/>
-    <integrator type="$integrator">
+    <integrator type="$integrator" id="integrator">
         <integer name="max_depth" value="$max_depth"/>
     </integrator>
 

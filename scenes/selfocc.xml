@@ -7,7 +7,7 @@
     <default name="f" value="4"/>
     <default name="order" value="post"/>
     <default name="empty" value="0 0 0"/>
-    <integrator type="raycast">
+    <integrator type="raycast" id="integrator">
         <string name="order" value="$order"/>
         <float name="samples_per_voxel" value="$f"/>
         <string name="tf" value="linear"/>

@@ -108,3 +108,27 @@ def test_the_tf_colours_opacities_and_phong_coefficients_are_differentiable_and_
     dr.disable_grad(params[key])
     params.update()
     assert np.isfinite(np.array(mi.render(scene, spp=1))).all()
+
+
+@pytest.mark.parametrize("name", ["demo.xml", "mni.xml", "absorb.xml"])
+def test_the_bundled_scenes_name_their_integrator_as_the_readme_keys_do(name):
+    # The README's keys (integrator.samples_per_voxel, integrator.tf_points_color) are the Mitsuba-loaded
+    # bundled scenes' own: before, their <integrator> had no id and Mitsuba named it object_<address>, so
+    # params["integrator.samples_per_voxel"] was a KeyError
+    import rcq.scenes
+
+    scene = mi.load_file(rcq.scenes.path(name))
+    keys = [k for k in mi.traverse(scene).keys() if k.endswith(".samples_per_voxel")]
+    assert keys == ["integrator.samples_per_voxel"], keys
+
+
+def test_a_scan_scene_names_its_integrator(tmp_path):
+    # rcq scene writes an XML around a scan: its integrator has id="integrator" too
+    from rcq.cli import main
+
+    data = np.zeros((4, 5, 6), np.float32)
+    data[1:3, 1:4, 2:5] = 1.0
+    np.save(tmp_path / "s.npy", data)
+    assert main(["scene", str(tmp_path / "s.npy"), "-o", str(tmp_path / "s.xml")]) == 0
+    scene = mi.load_file(str(tmp_path / "s.xml"))
+    assert "integrator.samples_per_voxel" in mi.traverse(scene).keys()

@@ -104,7 +104,7 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
     <default name="width" value="{width}"/>
     <default name="f" value="{s.samples_per_voxel:g}"/>
 
-    <integrator type="raycast">
+    <integrator type="raycast" id="integrator">
         <float name="samples_per_voxel" value="$f"/>
         {tf_xml}{shade}
         <boolean name="opacity_aov" value="{str(s.opacity_aov).lower()}"/>
