@@ -164,6 +164,11 @@ OPTIONS: tuple[Option, ...] = (
     Option("opacity_correction", "boolean", True,
            "false: every sample gets the opacity of a whole voxel length whatever the step (the error the "
            "report's section 3.3 corrects; for demonstrations)"),
+    Option("opacity_unit_distance", "float", 0.0,
+           "the distance, in world units, that a TF's opacities are given per (VTK's and Slicer's scalar "
+           "opacity unit distance): a sample of length l gets 1 - (1 - alpha)^(l/u); 0 = h, the voxel length "
+           "(the default: TF opacities per voxel length). TF modes with opacity correction only",
+           lo=1e-6, hi=1e6, zero="the voxel length h", affects=frozenset({"table", "skip"})),
     Option("volume_tf", "string", None,
            "several volumes: a JSON object from a volume's shape id to its own TF options (`tf` and `tf_*`, "
            "or a `.json` TF file name), replacing the integrator's TF for that volume; the others use the "
@@ -419,6 +424,10 @@ class RaycastOptions:
     def physical(self) -> bool:
         return self.tf is None
 
+    def opacity_unit(self, h: float) -> float:
+        """u: the length a TF's opacities are per (``opacity_unit_distance``; 0: ``h``, the grid's voxel length)."""
+        return self.opacity_unit_distance or h
+
     @property
     def needs_gradient(self) -> bool:
         return self.shading != "none" or bool(getattr(self.tf, "needs_gradient", False))
@@ -482,6 +491,13 @@ class RaycastOptions:
             if getattr(o.tf, "needs_gradient", False) or o.shading != "none":
                 raise OptionError("raycast: order='preintegrated' tabulates a 1D TF of the value only: it "
                                   "takes neither a 2D TF (levoy) nor shading")
+        if o.opacity_unit_distance > 0.0 and (o.tf is None or not o.opacity_correction):
+            raise OptionError("raycast: 'opacity_unit_distance' is the length a transfer function's opacities are "
+                              "given per; " + ("physical mode (tf='none') has extinction sigma_t per world unit "
+                                               "instead: set 'tf', or leave opacity_unit_distance at 0"
+                                               if o.tf is None else "opacity_correction=false gives every sample "
+                                               "its TF opacity whatever its length: leave one of them at its "
+                                               "default"))
         if o.error_target > 0.0:
             why = ("order='pre' (the bound needs the TF of the value)" if o.order == "pre" else
                    "order='preintegrated' (its table holds one step length)" if o.order == "preintegrated" else

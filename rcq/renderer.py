@@ -135,7 +135,8 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
         rgba = caches["classified"].get(opts.key("classified") + inputs,
                                         lambda: classified_lookup(grid, opts, lights, view))
     if opts.order == "preintegrated":
-        table = caches["table"].get(opts.key("table"), lambda: make_table(grid, opts))
+        table = caches["table"].get(opts.key("table") + (f", h {grid.voxel_length!r}" if opts.opacity_unit_distance
+                                                         else ""), lambda: make_table(grid, opts))
     source = None
     if opts.physical and scatter is not None:
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)

@@ -45,6 +45,7 @@ CHANGED = {
     "shadow_samples_per_voxel": (1.0, {}),
     "env_samples": (2, {}),
     "opacity_correction": (False, {}),
+    "opacity_unit_distance": (1.0, {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}),
     "opacity_aov": (True, {}),
     "volume_tf": ('{"right": {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}}', {}),
     "error_target": (1.0 / 255.0, {}),

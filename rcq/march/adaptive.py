@@ -319,9 +319,10 @@ def block_rates(grid: Grid, opts, k: int = BLOCK, behind: float = 0.0) -> np.nda
     mn, mx = mn - margin, mx + margin
     x, left, right, cmax, linear_kappa = _tf_pieces(opts.tf, float(mx.max(initial=0.0)))
     cmax = max(cmax, float(behind))
-    K1, K2, dK1, J = _piece_bounds(x, left, right, cmax, mn, mx, h, linear_kappa)
+    u = h if opts.tf is None else opts.opacity_unit(h)  # kappa = -ln(1 - alpha) / u: the TF's opacity unit
+    K1, K2, dK1, J = _piece_bounds(x, left, right, cmax, mn, mx, u, linear_kappa)
     out = np.empty(mn.shape + (5,))
-    out[..., 4] = _min_kappa(x, left, right, mn, mx, h, linear_kappa)
+    out[..., 4] = _min_kappa(x, left, right, mn, mx, u, linear_kappa)
     out[..., 0] = (K2 * G ** 2 + K1 * H) / 24.0 + F * K1 / 8.0 + 3.0 * Nc * G * dK1 / 8.0
     out[..., 1] = 3.0 * G * dK1 / 8.0
     out[..., 2] = 1.5 * Nc * J

@@ -8,8 +8,9 @@ midpoint; empty-space skipping (:mod:`rcq.march.skip`) narrows the range of
 segments visited. A segment of length :math:`\ell` has the optical depth
 
 * physical mode: :math:`\tau = \sigma_t(x)\,s\,\ell` (``scale`` s);
-* TF mode: :math:`\tau = -\ln(1-\alpha(v))\,\ell/h`, i.e. the opacity
-  :math:`\alpha` of one voxel length h corrected for the step;
+* TF mode: :math:`\tau = -\ln(1-\alpha(v))\,\ell/u`, i.e. the opacity
+  :math:`\alpha` of one unit length u corrected for the step (u = h, the
+  voxel length, unless ``opacity_unit_distance`` sets it);
 * pre-integrated: the table's opacity of the segment's end values, its
   optical depth scaled by :math:`\ell/\Delta t`.
 
@@ -69,15 +70,18 @@ def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool
                    corrected: bool):
     """``sample_alpha(alpha, j, length)``: segment j's opacity for fixed point (see the module docstring).
 
-    A whole segment is neither the last nor a first one shortened by jitter.
+    A whole segment is neither the last nor a first one shortened by jitter. The TF's opacities are per
+    u = ``opts.opacity_unit(h)`` (h unless ``opacity_unit_distance`` is set).
     """
     F64 = dr.float64_array_t(mi.Float)
+    u = opts.opacity_unit(h)
     if preintegrated:
         r_whole, inv_length = F64(1.0), 1.0 / F64(dt)
-    elif corrected and opts.error_target > 0.0:  # the ray's own step: r = dt / h
-        r_whole, inv_length = F64(dt) * dr.opaque(F64, 1.0 / h), dr.opaque(F64, 1.0 / h)
-    elif corrected:
-        r_whole, inv_length = dr.opaque(F64, 1.0 / opts.samples_per_voxel), dr.opaque(F64, 1.0 / h)
+    elif corrected and opts.error_target > 0.0:  # the ray's own step: r = dt / u
+        r_whole, inv_length = F64(dt) * dr.opaque(F64, 1.0 / u), dr.opaque(F64, 1.0 / u)
+    elif corrected:  # r = (h / f) / u: 1 / f where u = h
+        r_whole = 1.0 / opts.samples_per_voxel if u == h else (h / opts.samples_per_voxel) / u
+        r_whole, inv_length = dr.opaque(F64, r_whole), dr.opaque(F64, 1.0 / u)
     else:
         return lambda alpha, j, length: alpha  # every sample weighs one voxel length: r = 1
 
@@ -211,7 +215,8 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     grid, opts = plan.grid, plan.opts
     h = grid.voxel_length
     dt, inv_dt, walked = _step(plan, a, b, t0, t1, active)
-    inv_h = dr.opaque(mi.Float, 1.0 / h)
+    # the TF's opacities are per u (h unless opacity_unit_distance says another length): tau = -ln(1-alpha) l/u
+    inv_h = dr.opaque(mi.Float, 1.0 / opts.opacity_unit(h))
     # Without opacity correction every sample weighs as a whole voxel length.
     corrected = opts.opacity_correction
     sigma_scale = dr.opaque(mi.Float, grid.scale) if grid.scale_ad is None else grid.scale_ad

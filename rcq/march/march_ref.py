@@ -65,7 +65,7 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
             else:
                 rgb, alpha = goss_or_trilinear_ref(rgba, p, opts.interpolation, grid.wrap, grid.filter)
             with np.errstate(divide="ignore"):
-                tau = -np.log1p(-alpha) * length / voxel_length
+                tau = -np.log1p(-alpha) * length / opts.opacity_unit(voxel_length)
             tau = np.where(live, tau, 0.0)
             C += (T * -np.expm1(-tau))[:, None] * rgb
         tau = np.where(live, tau, 0.0)  # rays that are done (or missed) add nothing

@@ -157,4 +157,7 @@ def make_table(grid, opts) -> PreintegrationTable:
     if hi <= lo:
         hi = lo + 1.0
     n = opts.preintegration_table or auto_resolution(opts.tf, lo, hi)
-    return PreintegrationTable(opts.tf, lo, hi, n, 1.0 / opts.samples_per_voxel)
+    h = grid.voxel_length
+    u = opts.opacity_unit(h)  # the TF's opacities are per u: a segment of h/f is (h/f)/u of them
+    return PreintegrationTable(opts.tf, lo, hi, n, 1.0 / opts.samples_per_voxel if u == h else
+                               (h / opts.samples_per_voxel) / u)
