@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -94,3 +96,206 @@ def test_opacity_unit_distance_refused_where_it_means_nothing(opts, said):
     with pytest.raises(OptionError, match=None) as e:
         RaycastOptions(**opts)
     assert said in str(e.value), str(e.value)
+
+
+#: files written by VTK 9.7.2 (vtkXMLImageDataWriter, vtkStructuredPointsWriter) from one 4x3x2 int16 volume,
+#: values -400 + 37 i (x fastest), spacing (0.5, 0.7, 1.2), origin (1, 2, 3), direction rows (0 -1 0; 1 0 0; 0 0 1)
+#: (the legacy file drops the direction); cell.vti: 5x4x3 points of float32 cell data, the values / 10.
+#: Each zlib-compressed and base64-encoded.
+VTK_FILES = {
+    "binz.vti": (
+        "eNptUsluwjAQvfMVI18ROIEUeiAghxR1gRZK6XZBJkxTq46DHIvA39cBEqhUW5Zm3rxZPb3BLpGwRZ2JVPnEbTpk0K/1Xl8eRkIi"
+        "mP0GfXKX8BhDbjj5y4TV3uAy1WvUPhkLYyTeqLXgisA3cosuj/6LO2U6HoEoTTYasyy19K35+RyLVRF1WMGkXwPoVeng7Tu1IXcG"
+        "lfGJA21woGWfS+BJi1gUZVigTWC+4ZFQsSU1r8BpdsFttgiEQmNkDuU60HALT/uO1z3mmgqMEP5LUZgLQiqUORQzj7jkOvPJGlUm"
+        "zP7EsJzCzLTm+3JeyrgdAo88wTMbvlKdcJtkJRTXVn/mKsZJ0UTDc5xS5zufeFduFRyAzVh14lIIz9hTXok+jrxgwsIpbYd1+dXp"
+        "UEPrwfR6Q50ujWj9g3bb1Nte37JhzhazoMXuM5azUDKWBuN8tGDvP4GKb0O2GoYjmftlh7Rq8TQWWs3lBAxRyguVXuqWXYz5KFa/"
+        "a9eMnvasX/sF9c67fQ=="
+    ),
+    "apprawz.vti": (
+        "eNqdUttK5EAQ7cDCwnyAz0W/CTpJHC8PTgZEXRBd17sgyw5tUjM2ZrpDp5mdvC3sNywIgt/gsyAs+AF+giD4GxMriUZlZR/sUISc"
+        "VNU5p6rbB3vrX2SMYLMEA742EH1cEVZwGKJJpVYB95o+h+PMYlebCE3AN6S1Ma6qSArF4QQFod2qfn9N2dYMh1APEoNpqil9aE+P"
+        "NuRx0XW5hnmnAdCu6eDwRFPLkUVliRFa4MEMBTF/M7IvSYZPQIvDbiJCqfqFrDnwmgvgN4lvRRoMbSUXpv2ikqJ6/JKL2LYkhgjv"
+        "knzsVH2LzloqW/rYDUUsTBrwCFUqbcafcyirSFgyRmTPw1bWn+ewKQb4kg89bQaC9IkkQRVhxGFHqD5+LWYwPet5/4qt/otRwGfn"
+        "3vOie70UC8f8Px5In1sLrI25tbMaWsY4fgO4bxGqKeZc7tetF1x+Lj1ZKieFKtRRuUkjflZj6jqMzi/GPHotUox+OB67zZPxn/HV"
+        "+G78KZ/MN/M0P8uv8/v8M5ti22zIztlf9sAajuvsOZlz4dw4l78nvpf0rwk7jbb7dNk7jUcp3tFC"
+    ),
+    "app64.vti": (
+        "eNqdUk1PwkAQvfMrJnMlsq2ASkIxy1diUEHBj3ghSzutm7TbZrsK/Hu3BapE4sFt9rCvb2bem5nu9SaJ4ZN0LlPlodtw8LpX6z4v"
+        "JmMZE5htRh7eJCKioTACj5mw2hpapjog7eGtNCamkQqkUAjvJCy63MU/3Shz0cJeDaBb5YKX99TyN4aU8dCBJjhwbq+LMNUykkUN"
+        "CzQR5pnwpYosqdEGp3EJbuMcYSg1+abU4sCZW0Tau/vcspatNpPkE5ws8r+zy1tkTqUypY+5L2Khcw8DUrk0WzxwLKsgcK3F9tBJ"
+        "ZdwLhHuR0DcfwlQnwuoTWUYqoADhUaiI7ooenLUc57fY3X+x8bDVPuUlDcOcCsf4hwerj1UCK2OsclZBA4rjI4AdIzam6HM5X1YN"
+        "uHzyvaWyU6T8NCgnuRI57TcClnf8cPprlr3WPz4vQxYt2CTsTFlzxpJZvcPqt6y/5jkfj3gQDVbcBrUf+ITPr/rPfNzmb63+ej3y"
+        "Sgk/i9plZvtt7tW+AF9LxT4="
+    ),
+    "default.vti": (
+        "eNqdU01vozAQvedXjHyNGkNIkx5CKgMbtd20Tbeb/bpEDkyoVbCRsULy79eGlm611R7WyCN5eDPvvbE8vzyWBRxQ10LJkPgjj1wu"
+        "BvNvXz8vRYFgThWG5LrkOSbccPKG9EY+gd3J4FbpDHVIVsKYAj/JTHBJ4Am5zW67+s21NMGYQKrKSmNdKws/mOdfK7FzXeM+TRYD"
+        "gHlPB9+flG15NCiNZYQAPBjbbZnvtciFE2wTAYHHiqdC5k7WOXijGfgjy5cIjanp5MKZ7yrt7j6/5bJsa4Epwock/7e6vq6zEtK0"
+        "Ph5TXnBdhyRDWQtzIq8Yi3IApjU/vQ5bGn9K4I6X+IaHvdIlt/p4VaHMMCPwhcscb90Mziae97fY7j8/hmRy/pEXtd/X6ByTf3iw"
+        "+mgvsDdGe2d9KsaieJeg7zO2xs25vV/aX3B7ZC+W2kmhTFXW3uSO1ziddJPasgdmV+xC48J9G8MQb5roliVrGiTDYj+dUkOH0fqi"
+        "ot6MpnT4k84COjlcXLG4YZuHaMxuatsgKRhT0apZbtiP50jmVwnbxcmyaMJW3p+C7FugL49hMfgN+mXaww=="
+    ),
+    "lzma.vti": (
+        "eNptUk1v4jAQvfMrRr6uihO+VpUI1SSQXVQoTRtA5VK5wQ3eJg5yrED216/dQNrDOvLIM34zb/wy47tznkHFVSkK6RG365C7SWe8"
+        "ie9DkXHQ9ZF7ZJ6zlE+ZZuQL6XRdAm+15q+F2nPlkYXQOuMzuRdMEjhwZqKvTf56LnW/RyAp8qPiZVkYeKU/Frsl2qpBGyaTDsC4"
+        "pYPtoTAlz5pLbRihDw70zDbMKyVSYRs2gT6B5yNLhExtW0Nwuj/B7Rq+qVA80U27cOPaTLObz224HgVPOPyPwl5bQCGk/mzmOWEZ"
+        "U6VH9lyWQtcXhMHYa1SK1Ve9pHZHBB5Yzr/Q8F6onBmSNyGZMv4Tkylf2kfcDBzn6rOzRwZDty0OgBGaFVhzsmZnDXoejfejbViY"
+        "c3ic60EPS3SWwcwPU9ypKI5MXpU8jjZUqR99OpjRWtK4uv1Lh39o9U4FPSW4QP8Jf79gfpoirtYYpLMKN5HPo18ck6WP03jFHl4Q"
+        "19HpkN7efxz9II8c/7MFDHfb1POuKtBWhot0tNXuEgh4ln1z6XffoO2vaI7tBJhRpJdZnHT+ATqAyMI="
+    ),
+    "cell.vti": (
+        "eNptUtuO2jAQfecrRn6tmjjB7IJEWGWTZgklXWihKLysDBivaS7IcTcJX197uWxV1ZYvZzyeM3Ps4UOTZ/DGZCXKwkOOhdHDqDP8"
+        "ufgaiYyBao/MQ3FOOQupoujDE1sOgk2r2Espd0x6aCqUytiXYidogeCVUW19Od9fxoXqugi2ZX6UrKpK7f6mfq2nYmOiBjczGnUA"
+        "hjc6WL2WOmSjWKE0IxDA0NVDh3qWgguTMLjQRfDjSLei4CatHmDrHhxLO4VCsq06F6avmX5bz1QzwbYM/sdgjo1DKQplcrlg+19D"
+        "wLLsA2qDAb6UtL2IF2Ulfa/+G8013AtZKQT7UuZUU25EQWWL4DstOEtMRZ8JvkLaeIj0LDzQrU/uieM6eEDQlQrAn/u6BXo8crNL"
+        "azN7Hot6hzTyyfqprljA1WGexbNTn9BPmwmv64TWd/lxv3x008xfcTeWjcPTsU/Sp6bajG13EduhnOTJId/P3JC3STQnp2PZw4Nx"
+        "ysLf831/2UwZXizjU3jH6nVCd+vEWe2wmiSFH5Ao4OurHvZNkKuEf0umBTVPcN7eHl7/QPvyBUedP0d5x0s="
+    ),
+    "lz4.vti": (
+        "eNptUk1vwjAMvfMrrFzRSLvCNiTKFApICNhgsA/tgkJrSrQ2RWlG6b9fskLHYYlixfaLn1+S3uMpTeCIKheZ9Inbcshjv9F7W0/H"
+        "IkHQ5QF9Mkl5jEOuOflDOi2XwLbUuMlUhMonM6F1giMZCS4J7JGb6KY6/zqR2rslEGbpQWGeZwZ+1F+zz7YtGtRR0m8A9Go2eN9n"
+        "puJJo9SGEDxw4NYsQ/ysRCxsvybgEVgdeChkbLvqgNO6B7dl6IZCYairbuHGtSfNqqZbcS0Ehgj/Udi0BWRC6t9mViFPuMp9EqHM"
+        "hS7PCIOxaaYULy/XJbV7R+CJp/iHhl2mUm5ItkJyZfwXLmOcWxE3bce5+Pzkk3bHrYsDsCUzI7CmsGYeW+v7D8G4oIeP5vfxfkfj"
+        "NZ3uus/UW9B00ezS5owOCpaz8YhFcbBlc8Y6SzZlq4fBGxt32Gd7UBQj/6KA1hLOsmmt+xwIMEmuXHrtG7S9xmpbv575RfT8jfqN"
+        "HyspsmM="
+    ),
+    "legacy.vtk": (
+        "eNodjtFKwzAYhRMQhP8pfvBKkLp2G15nbTeCbVKTVPCqFKxYHOtY08EeRBAEH0QQBj6IIPgaje0uztXH+c65wL19wai05bJeV3hf"
+        "7dq62eDc82EETWe3nYUFF0w9QMQM07FBbVQemlzFUZFJLoyGiKex0FwKjTOcYgA6YyEXK5x48yE36HsBSMVXXKCPAU7hVCxGIwYz"
+        "0CFLmNL4WG3a2h6wfW52FiGR8jbPCsMWSTywp7JbW+i3/Wv/2f+4M3fphGvdm/tyv+ScXJE7sifv5Ej+KNBrauiBftBvSGPDxiHg"
+        "YilVyszwEycA/8bXTyM="
+    ),
+}
+VALUES = (np.arange(24, dtype=np.int16) * 37 - 400).reshape(2, 3, 4)
+ASCII_VTI = """<?xml version="1.0"?>
+<VTKFile type="ImageData" version="0.1" byte_order="LittleEndian" header_type="UInt32">
+  <ImageData WholeExtent="0 3 0 2 0 1" Origin="1 2 3" Spacing="0.5 0.7 1.2" Direction="0 -1 0 1 0 0 0 0 1">
+  <Piece Extent="0 3 0 2 0 1">
+    <PointData Scalars="density">
+      <DataArray type="Int16" Name="density" format="ascii" RangeMin="-400" RangeMax="451">
+        -400 -363 -326 -289 -252 -215
+        -178 -141 -104 -67 -30 7
+        44 81 118 155 192 229
+        266 303 340 377 414 451
+      </DataArray>
+    </PointData>
+    <CellData>
+    </CellData>
+  </Piece>
+  </ImageData>
+</VTKFile>"""
+
+
+def _vtk_file(tmp_path, name: str):
+    import base64
+    import zlib
+
+    path = tmp_path / name
+    path.write_bytes(zlib.decompress(base64.b64decode("".join(VTK_FILES[name]))))
+    return str(path)
+
+
+def _voxel_centre_lps(scan, ijk):
+    return np.diag([-1.0, -1.0, 1.0]) @ (scan.origin + scan.direction @ (scan.spacing * np.asarray(ijk, float)))
+
+
+@pytest.mark.parametrize("name", ["ascii.vti", "binz.vti", "apprawz.vti", "app64.vti", "default.vti", "lzma.vti"])
+def test_vti_is_read_as_vtk_reads_it(tmp_path, name):
+    """A ParaView user saves a CT as .vti (File > Save Data) and runs ``rcq render ct.vti -o ct.png``.
+
+    Before: ``rcq: error: Error while loading XML file "ct.vti": invalid version number "0.1"`` (Mitsuba took
+    the file for a scene; VTK 9's version "1.0" files were read as a scene too). After: every encoding VTK
+    9.7.2 writes (ascii, inline base64 with zlib and UInt64 headers, appended raw with zlib, appended
+    base64, the writer's defaults, LZMA) gives the int16 values bit for bit and the voxel centres VTK's own
+    reader gives (vtkImageData.GetPoint: index 1 at (1, 2.5, 3), 4 at (0.3, 2, 3), 12 at (1, 2, 4.2)), the
+    direction included."""
+    from rcq.io.readers import read_scan
+
+    if name == "ascii.vti":
+        (tmp_path / name).write_text(ASCII_VTI, encoding="utf-8")
+        path = str(tmp_path / name)
+    else:
+        path = _vtk_file(tmp_path, name)
+    scan = read_scan(path)
+    assert scan.data.dtype == np.int16 and np.array_equal(scan.data, VALUES)
+    for ijk, world in (((1, 0, 0), (1, 2.5, 3)), ((0, 1, 0), (0.3, 2, 3)), ((0, 0, 1), (1, 2, 4.2))):
+        assert np.allclose(_voxel_centre_lps(scan, ijk), world, atol=1e-12), (ijk, _voxel_centre_lps(scan, ijk))
+
+
+def test_vti_cell_data_sits_at_cell_centres(tmp_path):
+    """Cell data (a value per cell, e.g. a segmentation resampled in ParaView): VTK's vtkCellCenters puts the
+    first cell at (1.25, 2.35, 3.6); rcq's first voxel centre is there, with the float32 values."""
+    from rcq.io.readers import read_scan
+
+    scan = read_scan(_vtk_file(tmp_path, "cell.vti"))
+    assert scan.data.shape == (2, 3, 4) and scan.data.dtype == np.float32
+    assert np.allclose(scan.data, VALUES / np.float32(10), rtol=1e-6)
+    assert np.allclose(_voxel_centre_lps(scan, (0, 0, 0)), (1.25, 2.35, 3.6), atol=1e-12)
+
+
+def test_legacy_vtk_structured_points_are_read(tmp_path):
+    """``rcq render ct.vtk`` on VTK's legacy structured points (vtkStructuredPointsWriter, binary, version 5.1).
+
+    Before: ``rcq: error: scene file 'ct.vtk' is not valid XML: not well-formed (invalid token): line 1``.
+    After: read by SimpleITK's VTK reader (ITK and Slicer read it so), the values and the placement the
+    same as the .vti of the same volume less its direction, which the legacy format cannot hold."""
+    from rcq.io.readers import read_scan
+
+    scan = read_scan(_vtk_file(tmp_path, "legacy.vtk"))
+    assert np.array_equal(scan.data, VALUES) and np.allclose(scan.spacing, (0.5, 0.7, 1.2))
+    assert np.allclose(_voxel_centre_lps(scan, (1, 2, 1)), (1.5, 3.4, 4.2), atol=1e-12)
+
+
+@pytest.mark.parametrize("text, said", [
+    ("# vtk DataFile Version 3.0\ntri\nASCII\nDATASET POLYDATA\nPOINTS 3 float\n0 0 0 1 0 0 0 1 0\n",
+     "a legacy VTK file of DATASET POLYDATA, not STRUCTURED_POINTS"),
+    ('<?xml version="1.0"?><VTKFile type="UnstructuredGrid" version="1.0"><UnstructuredGrid/></VTKFile>',
+     "is VTK XML of type 'UnstructuredGrid', not image data"),
+    (ASCII_VTI.replace('Name="density" format', 'Name="density" NumberOfComponents="3" format'),
+     "its array 'density' has 3 components per voxel"),
+    (ASCII_VTI.replace("414 451", "414"), "holds 23 values, its extent [0, 3, 0, 2, 0, 1] 24 points"),
+    ("lz4", "is compressed with 'vtkLZ4DataCompressor', which rcq does not read"),
+])
+def test_vtk_files_rcq_cannot_render_are_named(tmp_path, text, said):
+    """A mesh, an unstructured grid, a vector field, a truncated array and LZ4 compression: each refused in one
+    line naming what the file is and what to do (before: 'not valid XML' or Mitsuba's 'invalid version
+    number' for all of them)."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    if text == "lz4":
+        path = _vtk_file(tmp_path, "lz4.vti")
+    else:
+        path = tmp_path / ("x.vtk" if text.startswith("#") else "x.vti")
+        path.write_text(text, encoding="utf-8")
+    with pytest.raises(SceneError) as e:
+        read_scan(str(path))
+    assert said in str(e.value), str(e.value)
+
+
+def test_rcq_render_takes_a_vti(tmp_path):
+    """The command itself: ``rcq render ct.vti -o out.png`` renders (exit 0, a PNG) and ``rcq scene`` writes
+    the scene, as for a .mha of the same volume (the same grid placement in the scene's XML)."""
+    import subprocess
+    import sys
+
+    (tmp_path / "ct.vti").write_text(ASCII_VTI, encoding="utf-8")
+    import SimpleITK as sitk
+
+    img = sitk.GetImageFromArray(VALUES)
+    img.SetSpacing((0.5, 0.7, 1.2))
+    img.SetOrigin((1.0, 2.0, 3.0))
+    img.SetDirection((0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0))
+    sitk.WriteImage(img, str(tmp_path / "ct.mha"))
+    run = [sys.executable, "-m", "rcq"]
+    r = subprocess.run(run + ["render", "ct.vti", "-o", "out.png", "--res", "16"], cwd=tmp_path,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "out.png").stat().st_size > 0
+    xml = {}
+    for ext in ("vti", "mha"):
+        r = subprocess.run(run + ["scene", f"ct.{ext}", "-o", f"{ext}/ct.xml"], cwd=tmp_path, capture_output=True,
+                           text=True)
+        assert r.returncode == 0, r.stderr
+        xml[ext] = re.search(r'<matrix value="[^"]*"', (tmp_path / ext / "ct.xml").read_text()).group(0)
+    assert xml["vti"] == xml["mha"]

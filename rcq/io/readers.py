@@ -14,6 +14,8 @@ Formats, by extension (a folder is a DICOM series):
 ``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
+``.vti``              VTK XML image data (:mod:`rcq.io.vtkfile`; VTK's frame taken as LPS)
+``.vtk``              VTK legacy structured points (SimpleITK; LPS, as ITK and Slicer)
 a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       sorted by position; rescale applied)
 ``.dcm``, ``.ima``    one slice of a DICOM series: the series in its folder
@@ -51,10 +53,12 @@ LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0])
 #: NIfTI files, and NIfTI-1 (or Analyze 7.5) pairs: a ``.hdr`` header with its voxels in the ``.img`` beside it
 NIFTI_EXTENSIONS = (".nii", ".nii.gz", ".hdr")
 SITK_EXTENSIONS = NIFTI_EXTENSIONS + (".nrrd", ".nhdr", ".mha", ".mhd")
+#: VTK's image files: XML image data (rcq.io.vtkfile) and legacy structured points (SimpleITK's VTK reader)
+VTK_EXTENSIONS = (".vti", ".vtk")
 #: one slice of a DICOM series: its whole series is read (the folder's series that holds it)
 DICOM_EXTENSIONS = (".dcm", ".ima")
 RAW_EXTENSIONS = (".raw", ".img", ".bin", ".dat")
-SCAN_EXTENSIONS = SITK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol") + RAW_EXTENSIONS
+SCAN_EXTENSIONS = SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol") + RAW_EXTENSIONS
 
 
 @dataclass
@@ -533,7 +537,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         header = next((h for h in (path[:-4] + ".hdr", path[:-4] + ".HDR") if os.path.isfile(h)), None)
         if header is not None:
             path, low = header, header.lower()
-    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol")):  # own layout
+    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol")):
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
                                    ("byte_order", byte_order is not None), ("offset", bool(offset))) if v]
         if raw_only:
@@ -543,9 +547,19 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         scan = _read_dicom_series(path)
     elif low.endswith(DICOM_EXTENSIONS):
         scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path)
-    elif low.endswith(SITK_EXTENSIONS):
+    elif low.endswith(".vti"):
+        from rcq.io.vtkfile import read_vti
+
+        data, spc, origin, direction = read_vti(path)
+        scan = Scan(data=data, spacing=spc, origin=LPS_TO_RAS @ origin, direction=LPS_TO_RAS @ direction,
+                    source=path, format="vti")
+    elif low.endswith(SITK_EXTENSIONS + (".vtk",)):
         import SimpleITK as sitk
 
+        if low.endswith(".vtk"):
+            from rcq.io.vtkfile import check_legacy
+
+            check_legacy(path)
         _check_data_file(path)
         try:
             img = sitk.ReadImage(path)
@@ -560,7 +574,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             raise SceneError(_unreadable(path, said)) from None
         if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
             _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
-        scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS if low.endswith(e)).lstrip("."))
+        scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS + (".vtk",) if low.endswith(e)).lstrip("."))
         if low.endswith(NIFTI_EXTENSIONS):
             # ITK takes the qform where the sform's code is not 'scanner' (aligned, Talairach, MNI) and both
             # are set; nibabel, FSL and SPM take the sform: the affine the README and the Scan promise

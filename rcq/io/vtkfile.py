@@ -1,0 +1,211 @@
+"""VTK's image files: XML image data (``.vti``, read here) and legacy structured points (``.vtk``, SimpleITK).
+
+A ``.vti`` (VTK's ``vtkXMLImageDataWriter``, ParaView's *Save Data*) holds one ``<ImageData>`` with
+``Origin``, ``Spacing`` and (VTK 9) ``Direction`` (3 x 3, row-major: column c the direction of index
+axis c), and its arrays in ``<PointData>`` (a value per point: the voxel centres, as ITK's) or
+``<CellData>`` (a value per cell, centred half a spacing in). Every encoding VTK writes is read:
+``ascii``, inline ``binary`` (base64) and ``appended`` (raw or base64), uncompressed or compressed by
+zlib (VTK's and ParaView's default) or LZMA, with UInt32 or UInt64 headers, either byte order (the
+format's definition: VTK's "VTK File Formats", XML section). The array read is the ``Scalars`` the point
+(else cell) data names active, else its first; it must have one component.
+
+VTK's frame has no patient orientation: its coordinates are taken as ITK's physical space (LPS), as ITK
+and 3D Slicer take a legacy ``.vtk``'s (read by SimpleITK's VTK image reader), so the same volume saved
+as ``.vtk``, ``.vti`` or ``.mha`` lands in the same place.
+"""
+
+from __future__ import annotations
+
+import base64
+import re
+import xml.etree.ElementTree as ET
+import zlib
+
+import numpy as np
+
+from rcq.errors import SceneError
+
+_TYPES = {"Int8": "i1", "UInt8": "u1", "Int16": "i2", "UInt16": "u2", "Int32": "i4", "UInt32": "u4",
+          "Int64": "i8", "UInt64": "u8", "Float32": "f4", "Float64": "f8"}
+_HOW = ("save it from ParaView (File > Save Data) or VTK (vtkXMLImageDataWriter) as image data with one "
+        "scalar array, or as .mha (vtkMetaImageWriter)")
+
+
+def _decompressor(compressor: str | None, path: str):
+    if compressor in (None, ""):
+        return None
+    if compressor == "vtkZLibDataCompressor":
+        return zlib.decompress
+    if compressor == "vtkLZMADataCompressor":
+        import lzma
+
+        return lzma.decompress
+    raise SceneError(f"scan {path!r} is compressed with {compressor!r}, which rcq does not read (it reads "
+                     "vtkZLibDataCompressor, ParaView's default, and vtkLZMADataCompressor): write it with zlib "
+                     "or no compression")
+
+
+class _Source:
+    """The bytes of one array: inline text or the appended block, as the array's encoding has them."""
+
+    def __init__(self, path: str, hdr: np.dtype, decompress):
+        self.path, self.hdr, self.decompress = path, hdr, decompress
+
+    def _header(self, take) -> tuple[list[int], int]:
+        """The header's words (``take(n)``: the first n decoded bytes) and its length in bytes."""
+        size = self.hdr.itemsize
+        if self.decompress is None:
+            return [int(np.frombuffer(take(size), self.hdr)[0])], size
+        nb = int(np.frombuffer(take(size), self.hdr)[0])
+        n = (3 + nb) * size
+        return [int(x) for x in np.frombuffer(take(n), self.hdr)], n
+
+    def _inflate(self, words: list[int], blob: bytes) -> bytes:
+        nb, block, last = words[:3]
+        out, at = [], 0
+        for k, csize in enumerate(words[3:3 + nb]):
+            raw = self.decompress(blob[at:at + csize])
+            want = last if (k == nb - 1 and last) else block
+            if len(raw) != want:
+                raise SceneError(f"scan {self.path!r}: a compressed block inflates to {len(raw)} bytes, its header "
+                                 f"says {want}: the file is damaged")
+            out.append(raw)
+            at += csize
+        return b"".join(out)
+
+    def raw(self, data: bytes, at: int = 0) -> bytes:
+        """Binary data (appended raw) from byte ``at``."""
+        words, n = self._header(lambda k: data[at:at + k])
+        if self.decompress is None:
+            return data[at + n:at + n + words[0]]
+        return self._inflate(words, data[at + n:at + n + sum(words[3:])])
+
+    def b64(self, text: str, at: int = 0) -> bytes:
+        """Base64 text (inline binary, appended base64) from character ``at``."""
+        def decode(start: int, nbytes: int) -> bytes:
+            return base64.b64decode(text[start:start + 4 * (-(-nbytes // 3))])
+
+        words, n = self._header(lambda k: decode(at, k)[:k])
+        if self.decompress is None:  # one stream: the header and the data together
+            return decode(at, n + words[0])[n:n + words[0]]
+        start = at + 4 * (-(-n // 3))  # the header is encoded on its own, then the blocks
+        return self._inflate(words, decode(start, sum(words[3:])))
+
+
+def _split(path: str) -> tuple[bytes, bytes | None]:
+    """(the XML before any appended data, closed; the appended data after its '_', or None)."""
+    with open(path, "rb") as fh:
+        blob = fh.read()
+    m = re.search(rb"<AppendedData[^>]*>\s*_", blob)
+    if m is None:
+        return blob, None
+    return blob[:m.start()] + re.search(rb"<AppendedData[^>]*>", blob[m.start():]).group(0) + \
+        b"</AppendedData></VTKFile>", blob[m.end():]
+
+
+def read_vti(path: str):
+    """A ``.vti`` as ``(data (Z, Y, X), spacing, origin, direction)``, the geometry in VTK's (LPS) frame."""
+    head, appended = _split(path)
+    try:
+        root = ET.fromstring(head)
+    except ET.ParseError as exc:
+        raise SceneError(f"scan {path!r} is not VTK XML image data (its XML does not parse: {exc})") from None
+    kind = root.get("type")
+    if root.tag != "VTKFile" or kind != "ImageData":
+        what = f"VTK XML of type {kind!r}" if root.tag == "VTKFile" else f"XML whose root is <{root.tag}>"
+        raise SceneError(f"scan {path!r} is {what}, not image data (type 'ImageData'): rcq renders a regular "
+                         f"grid; resample it to an image (ParaView's Resample To Image) and {_HOW}")
+    image = root.find("ImageData")
+    pieces = image.findall("Piece") if image is not None else []
+    if len(pieces) != 1:
+        raise SceneError(f"scan {path!r} holds {len(pieces)} pieces of image data; rcq reads one: merge them "
+                         f"(ParaView: Merge Blocks) and {_HOW}")
+    piece = pieces[0]
+
+    def numbers(el, name, n, default):
+        text = el.get(name)
+        if text is None:
+            return np.array(default, dtype=np.float64)
+        vals = np.array(text.split(), dtype=np.float64)
+        if vals.size != n:
+            raise SceneError(f"scan {path!r}: its ImageData's {name} has {vals.size} numbers, not {n}")
+        return vals
+
+    extent = numbers(piece, "Extent", 6, numbers(image, "WholeExtent", 6, [0] * 6)).astype(np.int64)
+    points = extent[1::2] - extent[::2] + 1
+    origin = numbers(image, "Origin", 3, [0, 0, 0])
+    spacing = numbers(image, "Spacing", 3, [1, 1, 1])
+    direction = numbers(image, "Direction", 9, np.eye(3).ravel()).reshape(3, 3)
+    # the active scalars of the point data, else of the cell data; else the first array of either
+    array, cells = None, False
+    for tag in ("PointData", "CellData"):
+        group = piece.find(tag)
+        arrays = group.findall("DataArray") if group is not None else []
+        if arrays:
+            active = group.get("Scalars")
+            array = next((a for a in arrays if active is not None and a.get("Name") == active), arrays[0])
+            cells = tag == "CellData"
+            break
+    if array is None:
+        raise SceneError(f"scan {path!r} has no point or cell data array to render: {_HOW}")
+    shape = points - 1 if cells else points
+    if np.any(shape < 1):
+        raise SceneError(f"scan {path!r}: its extent {extent.tolist()} holds no voxels")
+    name = array.get("Name", "")
+    comps = int(array.get("NumberOfComponents", "1"))
+    if comps != 1:
+        raise SceneError(f"scan {path!r}: its array {name!r} has {comps} components per voxel; rcq renders scalar "
+                         "volumes (ParaView: Calculator, or Extract Component, to one component)")
+    dtype = _TYPES.get(array.get("type", ""))
+    if dtype is None:
+        raise SceneError(f"scan {path!r}: its array {name!r} is of type {array.get('type')!r}; rcq reads "
+                         f"{', '.join(_TYPES)}")
+    order = {"LittleEndian": "<", "BigEndian": ">"}.get(root.get("byte_order", "LittleEndian"), "<")
+    dt = np.dtype(order + dtype)
+    count = int(np.prod(shape))
+    fmt = array.get("format", "ascii")
+    src = _Source(path, np.dtype(order + {"UInt32": "u4", "UInt64": "u8"}.get(root.get("header_type", "UInt32"),
+                                                                             "u4")),
+                  _decompressor(root.get("compressor"), path))
+    try:
+        if fmt == "ascii":
+            values = np.array((array.text or "").split(), dtype=np.float64).astype(dt)
+        elif fmt == "binary":
+            values = np.frombuffer(src.b64("".join((array.text or "").split())), dt)
+        elif fmt == "appended":
+            if appended is None:
+                raise SceneError(f"scan {path!r}: its array {name!r} is appended, but the file has no "
+                                 "<AppendedData>: it is truncated")
+            at = int(array.get("offset", "0"))
+            if root.find("AppendedData").get("encoding", "raw") == "base64":
+                values = np.frombuffer(src.b64(appended.decode("ascii", "replace"), at), dt)
+            else:
+                values = np.frombuffer(src.raw(appended, at), dt)
+        else:
+            raise SceneError(f"scan {path!r}: its array {name!r} has format {fmt!r}, not ascii, binary or appended")
+    except (ValueError, zlib.error, EOFError, OSError) as exc:  # bad base64, a damaged block, lzma's LZMAError
+        raise SceneError(f"scan {path!r}: its array {name!r} could not be decoded ({exc}): the file is damaged "
+                         "or truncated") from None
+    if values.size != count:
+        raise SceneError(f"scan {path!r}: its array {name!r} holds {values.size} values, its extent "
+                         f"{extent.tolist()} {count} {'cells' if cells else 'points'}: the file is truncated")
+    data = values.reshape(shape[::-1]).astype(dt.newbyteorder("="))  # x fastest: (Z, Y, X)
+    if cells:  # a cell's value sits at its centre, half a spacing in from the cell's first point
+        origin = origin + direction @ (0.5 * spacing)
+    first = np.array(extent[::2], dtype=np.float64)  # a piece whose extent starts past 0: its first point
+    origin = origin + direction @ (spacing * first)
+    return data, spacing, origin, direction
+
+
+def check_legacy(path: str) -> None:
+    """Refuse a legacy ``.vtk`` that is not structured points (image data), the one kind ITK reads, naming it."""
+    with open(path, "rb") as fh:
+        head = fh.read(1024)
+    if not head.startswith(b"# vtk DataFile"):
+        raise SceneError(f"scan {path!r} is not a legacy VTK file (it does not begin with '# vtk DataFile')")
+    m = re.search(rb"DATASET\s+(\w+)", head)
+    kind = m.group(1).decode("ascii", "replace") if m else "unknown"
+    if kind.upper() != "STRUCTURED_POINTS":
+        raise SceneError(f"scan {path!r} is a legacy VTK file of DATASET {kind}, not STRUCTURED_POINTS (image data): "
+                         f"rcq renders a regular grid; resample it to an image (ParaView's Resample To Image) "
+                         f"and {_HOW}")
