@@ -299,3 +299,160 @@ def test_rcq_render_takes_a_vti(tmp_path):
         assert r.returncode == 0, r.stderr
         xml[ext] = re.search(r'<matrix value="[^"]*"', (tmp_path / ext / "ct.xml").read_text()).group(0)
     assert xml["vti"] == xml["mha"]
+
+
+# 3D Slicer's CT-Bone (presets.xml of its VolumeRendering module) as Slicer saves it in a .vp file
+CT_BONE_VP = """1
+1
+0.9
+0.1
+0.2
+10
+8 -3024 0 -16.4458 0 641.385 0.715686 3071 0.705882
+4 0 1 2000 1
+16 -3024 0 0 0 -16.4458 0.729412 0.254902 0.301961 641.385 0.905882 0.815686 0.552941 3071 1 1 1
+"""
+PV_PRESET = {"ColorSpace": "RGB", "Name": "bone-ish", "NanColor": [1, 1, 0],
+             "Points": [-1000, 0, 0.5, 0, 300, 0.2, 0.5, 0, 1500, 0.8, 0.5, 0],
+             "RGBPoints": [-1000, 0, 0, 0, 300, 0.9, 0.8, 0.6, 1500, 1, 1, 1]}
+
+
+def _ct(tmp_path):
+    import nibabel as nib
+
+    a = np.full((16, 16, 16), -1000, np.int16)
+    a[4:12, 4:12, 4:12] = 1200
+    nib.save(nib.Nifti1Image(a, np.diag([0.5, 0.5, 0.5, 1.0])), str(tmp_path / "ct.nii.gz"))
+    return a
+
+
+def test_slicer_vp_file_is_a_preset(tmp_path):
+    """A Slicer user brings the volume property Slicer saved (``CT-Bone.vp``): ``rcq render ct.nii.gz --preset
+    CT-Bone.vp``.
+
+    Before: ``rcq: error: 'preset' must be one of ct-angio, ... or a .json file (got 'CT-Bone.vp')`` (and
+    ``./CT-Bone.vp``: ``is not valid JSON: Extra data``). After: read as Slicer reads it: the TF equals the
+    bundled ct-bone's (taken from the same Slicer preset) point for point, Phong with Slicer's ambient 0.1,
+    diffuse 0.9, specular 0.2, power 10, and the opacities per 1 mm (VTK's default unit distance, which a .vp
+    does not store), written into the scene as opacity_unit_distance=1."""
+    import subprocess
+    import sys
+
+    from rcq.scan import presets
+
+    (tmp_path / "CT-Bone.vp").write_text(CT_BONE_VP, encoding="utf-8")
+    p = presets.load(str(tmp_path / "CT-Bone.vp"))
+    ours, _ = presets.resolve(presets.load("ct-bone"), np.zeros(1))
+    theirs, _ = presets.resolve(p, np.zeros(1))
+    assert np.array_equal(ours.points, theirs.points)
+    assert p.shading == {"shading": "phong", "ambient": 0.1, "diffuse": 0.9, "specular": 0.2, "shininess": 10.0}
+    assert p.opacity_unit_distance == 1.0
+    _ct(tmp_path)
+    r = subprocess.run([sys.executable, "-m", "rcq", "scene", "ct.nii.gz", "--preset", "CT-Bone.vp", "-o",
+                        "m/ct.xml"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert '<float name="opacity_unit_distance" value="1.0"/>' in (tmp_path / "m" / "ct.xml").read_text()
+
+
+def test_slicer_vp_steps_and_gradient_opacity(tmp_path):
+    """A .vp with a step (a value repeated, as Slicer's editor makes one) and a gradient opacity that is not
+    constant: the step is kept (nudged up by one float32 ulp, as Slicer nudges it) and the gradient opacity
+    is left out with a warning that says so (before: not read at all)."""
+    from rcq.scan import presets
+
+    text = CT_BONE_VP.replace("8 -3024 0 -16.4458 0 641.385 0.715686 3071 0.705882",
+                              "8 -3024 0 200 0 200 0.5 3071 0.5").replace("4 0 1 2000 1", "4 0 0 100 1")
+    (tmp_path / "step.vp").write_text(text, encoding="utf-8")
+    with pytest.warns(UserWarning, match="gradient opacity .* is left out"):
+        p = presets.load(str(tmp_path / "step.vp"))
+    tf, _ = presets.resolve(p, np.zeros(1))
+    _, a = tf.eval_ref(np.array([199.0, 201.0]))
+    assert a[0] == 0.0 and a[1] == 0.5
+
+
+def test_slicer_vp_json_unit_distance(tmp_path):
+    """Slicer 5's JSON volume property (``.vp.json``): its scalarOpacityUnitDistance (2.5 here) becomes
+    opacity_unit_distance; a point with a midpoint other than 0.5 is refused, naming it."""
+    import json
+
+    from rcq.errors import OptionError
+    from rcq.scan import presets
+
+    def pts(rows, key):
+        return {"points": [{"x": r[0], key: (r[1:] if key == "color" else r[1]), "midpoint": 0.5, "sharpness": 0.0}
+                           for r in rows]}
+
+    obj = {"@schema": "volume-property-schema-v1.0.0.json#", "volumeProperties": [{
+        "effectiveRange": [-1000, 2000], "interpolationType": "linear", "components": [{
+            "shade": True, "lighting": {"ambient": 0.3, "diffuse": 0.6, "specular": 0.1, "specularPower": 20},
+            "scalarOpacityUnitDistance": 2.5,
+            "rgbTransferFunction": pts([[-1000, 0, 0, 0], [2000, 1, 1, 1]], "color"),
+            "scalarOpacity": pts([[-1000, 0], [2000, 0.4]], "y"),
+            "gradientOpacity": pts([[0, 1], [255, 1]], "y")}]}]}
+    (tmp_path / "v.vp.json").write_text(json.dumps(obj), encoding="utf-8")
+    p = presets.load(str(tmp_path / "v.vp.json"))
+    assert p.opacity_unit_distance == 2.5 and p.shading["shininess"] == 20.0
+    tf, _ = presets.resolve(p, np.zeros(1))
+    assert np.allclose(tf.points[:, 4], [0.0, 0.4])
+    obj["volumeProperties"][0]["components"][0]["scalarOpacity"]["points"][1]["midpoint"] = 0.3
+    (tmp_path / "v.vp.json").write_text(json.dumps(obj), encoding="utf-8")
+    with pytest.raises(OptionError, match="scalar opacity point 2 .* midpoint 0.3"):
+        presets.load(str(tmp_path / "v.vp.json"))
+
+
+def test_paraview_preset_file(tmp_path):
+    """A ParaView user exports a preset (Choose Preset > Export: a JSON list) and passes it as --preset.
+
+    Before: ``rcq: error: pv.json: a preset must be a JSON object``. After: RGBPoints and Points become the TF
+    (opacity 0.2 at 300, colour (0.9, 0.8, 0.6)), and ``rcq render`` renders with it."""
+    import json
+    import subprocess
+    import sys
+
+    from rcq.scan import presets
+
+    (tmp_path / "pv.json").write_text(json.dumps([PV_PRESET]), encoding="utf-8")
+    tf, _ = presets.resolve(presets.load(str(tmp_path / "pv.json")), np.zeros(1))
+    rgb, a = tf.eval_ref(np.array([300.0, 900.0]))
+    assert np.allclose(rgb[0], [0.9, 0.8, 0.6]) and np.allclose(a, [0.2, 0.5])
+    _ct(tmp_path)
+    r = subprocess.run([sys.executable, "-m", "rcq", "render", "ct.nii.gz", "--preset", "pv.json", "-o", "x.png",
+                        "--res", "16"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize("change, said", [
+    ({"ColorSpace": "Diverging"}, "interpolates its colours in 'Diverging'; rcq interpolates in RGB"),
+    ({"IndexedColors": [1, 0, 0]}, "is categorical (IndexedColors"),
+    ({"Points": None}, "has colours only ('RGBPoints', no 'Points')"),
+    ({"Points": [-1000, 0, 0.3, 0, 1500, 1, 0.5, 0]}, "opacity point 1 (x = -1000) has midpoint 0.3"),
+    ("two", "a ParaView preset file with 2 presets ('bone-ish', 'other')"),
+])
+def test_paraview_presets_rcq_cannot_render_as_meant_are_refused(tmp_path, change, said):
+    """What ParaView means but rcq would draw otherwise is refused, naming it and what to do (before: every
+    one 'a preset must be a JSON object')."""
+    import json
+
+    from rcq.errors import OptionError
+    from rcq.scan import presets
+
+    obj = [PV_PRESET, {**PV_PRESET, "Name": "other"}] if change == "two" else \
+        [{k: v for k, v in {**PV_PRESET, **change}.items() if v is not None}]
+    (tmp_path / "pv.json").write_text(json.dumps(obj), encoding="utf-8")
+    with pytest.raises(OptionError) as e:
+        presets.load(str(tmp_path / "pv.json"))
+    assert said in str(e.value), str(e.value)
+
+
+def test_scene_tf_names_a_paraview_or_slicer_file(tmp_path):
+    """``tf="pv.json"`` (or a .vp) in a scene: refused with the way to use it (rcq scene --preset), not
+    'must be an object with a type'."""
+    import json
+
+    from rcq.optics import transfer
+
+    (tmp_path / "pv.json").write_text(json.dumps([PV_PRESET]), encoding="utf-8")
+    (tmp_path / "CT-Bone.vp").write_text(CT_BONE_VP, encoding="utf-8")
+    for name in ("pv.json", "CT-Bone.vp"):
+        with pytest.raises(OptionError, match="rcq scene SCAN --preset FILE"):
+            transfer.load(str(tmp_path / name))

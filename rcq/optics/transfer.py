@@ -559,6 +559,11 @@ def from_json(obj: dict) -> TransferFunction:
                           + ("save the preset's 'tf' object as a file of its own" if units == "data" else
                              f"this preset's values are {units}s of a scan's voxels, so render the scan with --preset "
                              "or write its scene with rcq scene --preset"))
+    if (isinstance(obj, list) and obj and all(isinstance(p, dict) for p in obj)) or (
+            isinstance(obj, dict) and ("RGBPoints" in obj or "volumeProperties" in obj)):
+        raise OptionError("transfer function JSON: this is a ParaView colour-map preset or a 3D Slicer volume "
+                          "property, which rcq render --preset reads for a scan (with its shading); for a scene, "
+                          "write one with it: rcq scene SCAN --preset FILE -o scene.xml")
     if not isinstance(obj, dict) or "type" not in obj:
         raise OptionError(f"transfer function JSON must be an object with a 'type' of {kinds}")
     kind = obj["type"]
@@ -594,4 +599,8 @@ def from_json(obj: dict) -> TransferFunction:
 
 def load(path: str) -> TransferFunction:
     """Read a TF from a JSON file."""
+    if path.lower().endswith(".vp"):
+        raise OptionError(f"transfer-function file 'tf' = {path!r} is a 3D Slicer volume property (.vp), which rcq "
+                          "render --preset reads for a scan; for a scene, write one with it: rcq scene SCAN "
+                          "--preset FILE -o scene.xml")
     return from_json(read_json(path, "transfer-function file 'tf' ="))

@@ -34,10 +34,11 @@ import numpy as np
 
 from rcq.errors import OptionError, read_json
 from rcq.optics import transfer
+from rcq.scan import foreign
 
 SHADING_KEYS = ("shading", "ambient", "diffuse", "specular", "shininess")
 #: the keys of a preset file (``comment``: a note, JSON having no comments)
-PRESET_KEYS = ("name", "description", "source", "comment", "units", "tf", "shading")
+PRESET_KEYS = ("name", "description", "source", "comment", "units", "tf", "shading", "opacity_unit_distance")
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,8 @@ class Preset:
     shading: dict = field(default_factory=dict)
     description: str = ""
     source: str = ""
+    #: the length (mm) the TF's opacities are per, as raycast's option (0: the voxel length)
+    opacity_unit_distance: float = 0.0
 
 
 def names() -> list[str]:
@@ -76,8 +79,13 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
     bad = sorted(set(shading) - set(SHADING_KEYS))
     if bad:
         raise OptionError(f"{where}: unknown shading key(s) {bad}; allowed: {', '.join(SHADING_KEYS)}")
+    unit = obj.get("opacity_unit_distance", 0.0)
+    if isinstance(unit, bool) or not isinstance(unit, (int, float)) or not (unit == 0 or 1e-6 <= unit <= 1e6):
+        raise OptionError(f"{where}: 'opacity_unit_distance' must be 0 (the voxel length) or a length in mm in "
+                          f"[1e-06, 1e+06] (got {unit!r})")
     preset = Preset(name=obj.get("name", where), tf=obj["tf"], units=units, shading=dict(shading),
-                    description=obj.get("description", ""), source=obj.get("source", ""))
+                    description=obj.get("description", ""), source=obj.get("source", ""),
+                    opacity_unit_distance=float(unit))
     if units == "data":
         transfer.from_json(preset.tf)  # validate now, with the file's name in the error
     elif preset.tf.get("type") not in ("linear", "color_opacity", "colormap"):
@@ -93,8 +101,13 @@ def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
             raise OptionError("preset 'auto' picks a preset from the data; no data given")
         lo, hi = float(np.min(data)), float(np.max(data))
         name_or_path = "ct-bone" if -3100 <= lo <= -900 and hi <= 4000 else "mr-generic"
+    if name_or_path.lower().endswith(foreign.SUFFIXES):  # 3D Slicer's volume property files
+        return from_json(foreign.read(name_or_path), where=name_or_path)
     if name_or_path.endswith(".json") or os.sep in name_or_path:
-        return from_json(read_json(name_or_path, "preset file"), where=name_or_path)
+        obj = read_json(name_or_path, "preset file")
+        if foreign.is_foreign(obj):  # a ParaView preset file, a Slicer JSON volume property
+            obj = foreign.read(name_or_path, obj)
+        return from_json(obj, where=name_or_path)
     if name_or_path not in names():
         raise OptionError(f"'preset' must be one of {', '.join(names())} or a .json file (got {name_or_path!r})")
     path = resources.files(__name__.rsplit(".", 1)[0]).joinpath("presets", f"{name_or_path}.json")

@@ -1,0 +1,214 @@
+"""Transfer functions from 3D Slicer and ParaView files, as rcq presets (:mod:`rcq.scan.presets`).
+
+* **Slicer's volume property** ``.vp`` (``vtkMRMLVolumePropertyStorageNode``; Slicer's developer guide,
+  "Format of Volume Property (.vp) file"): nine lines, the interpolation type, shading (0/1), diffuse,
+  ambient, specular, specular power, then the scalar opacity ``N x a x a ...``, the gradient opacity
+  ``N g a ...`` and the colour ``N x r g b ...`` (N: the count of numbers that follow). Its points are
+  linear (VTK's midpoint 0.5, sharpness 0); a value repeated is nudged up, as Slicer does. The file holds
+  no scalar opacity unit distance: VTK's default, 1 (mm), is taken.
+* **Slicer's JSON volume property** ``.vp.json`` (``vtkMRMLVolumePropertyJsonStorageNode``): the first
+  entry of ``volumeProperties``, its first component's ``rgbTransferFunction``, ``scalarOpacity``,
+  ``gradientOpacity`` (``points`` of ``x``, ``y`` or ``color``, ``midpoint``, ``sharpness``),
+  ``shade``, ``lighting`` and ``scalarOpacityUnitDistance`` (default 1).
+* **ParaView's colour-map presets** (``.json``, *Choose Preset > Export*): a list of presets (or one),
+  each with ``RGBPoints`` (``x r g b ...``), ``Points`` (opacity ``x a midpoint sharpness ...``) and
+  ``ColorSpace``. ParaView rescales a preset to the data's range when it applies one; rcq takes the values
+  as they are (data units), and warns where they miss the data.
+
+What rcq cannot render as the file means is refused, naming it: a midpoint other than 0.5 or a
+sharpness other than 0 (VTK's curved segments), a ParaView colour space other than RGB (rcq interpolates
+colours in RGB), a categorical (``IndexedColors``) preset, a preset without an opacity curve, and a file
+with several presets. A gradient opacity that is not constant is left out with a warning (rcq's TF is
+1D), as is a nearest-neighbour interpolation type (the grid is read trilinearly).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+
+import numpy as np
+
+from rcq.errors import OptionError
+
+#: the suffixes read here (``.json`` is read here only when it holds a Slicer or ParaView file)
+SUFFIXES = (".vp", ".vp.json")
+
+
+def _numbers(line: str, where: str, what: str, width: int) -> np.ndarray:
+    """A Slicer ``N v v ...`` string as rows of ``width``."""
+    try:
+        vals = [float(t) for t in line.split()]
+    except ValueError:
+        raise OptionError(f"{where}: the {what} line must be numbers (got {line.strip()[:60]!r})") from None
+    if not vals:
+        raise OptionError(f"{where}: the {what} line is empty")
+    n = int(vals[0])
+    if n != vals[0] or n != len(vals) - 1 or n % width or n == 0:
+        raise OptionError(f"{where}: the {what} line must give its count of numbers and then {width} numbers per "
+                          f"point (got the count {vals[0]:g} and {len(vals) - 1} numbers)")
+    return _unique(np.array(vals[1:]).reshape(-1, width))
+
+
+def _unique(rows: np.ndarray) -> np.ndarray:
+    """Values made strictly increasing as Slicer makes them (``HigherAndUnique``: a repeated value, a step,
+    is nudged up), in float32 steps, the kernel's."""
+    rows = rows.copy()
+    for i in range(1, len(rows)):
+        prev = rows[i - 1, 0]
+        if rows[i, 0] <= prev:
+            rows[i, 0] = float(np.nextafter(np.float32(prev), np.float32(np.inf)))
+    return rows
+
+
+def _shading(shade, ambient, diffuse, specular, power) -> dict:
+    if not shade:
+        return {}
+    return {"shading": "phong", "ambient": float(ambient), "diffuse": float(diffuse),
+            "specular": float(specular), "shininess": max(float(power), 1.0)}
+
+
+def _gradient_note(rows: np.ndarray | None, where: str) -> None:
+    if rows is not None and len(rows) and not np.all(rows[:, 1] == rows[0, 1]):
+        warnings.warn(f"{where}: its gradient opacity (opacity by gradient magnitude, {len(rows)} points) is left "
+                      "out: rcq's TF is of the value only; the image is that of a gradient opacity of 1", stacklevel=3)
+
+
+def _preset(where: str, color, opacity, shading: dict, unit: float, source: str) -> dict:
+    return {"name": os.path.basename(where), "source": source, "units": "data",
+            "tf": {"type": "color_opacity", "color": np.asarray(color).tolist(),
+                   "opacity": np.asarray(opacity).tolist()},
+            "shading": shading, "opacity_unit_distance": float(unit)}
+
+
+def read_vp(path: str) -> dict:
+    """Slicer's ``.vp`` as a preset object (:func:`rcq.scan.presets.from_json`'s form)."""
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        lines = [ln for ln in fh.read().splitlines()]
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if len(lines) < 9:
+        raise OptionError(f"{path}: a Slicer volume property (.vp) has 9 lines (interpolation, shading, diffuse, "
+                          f"ambient, specular, specular power, scalar opacity, gradient opacity, colour); got "
+                          f"{len(lines)}")
+    try:
+        interp, shade = int(float(lines[0])), int(float(lines[1]))
+        diffuse, ambient, specular, power = (float(x) for x in lines[2:6])
+    except ValueError:
+        raise OptionError(f"{path}: the first 6 lines of a Slicer volume property (.vp) are numbers "
+                          f"(got {[ln.strip() for ln in lines[:6]]})") from None
+    opacity = _numbers(lines[6], path, "scalar opacity (7th)", 2)
+    gradient = _numbers(lines[7], path, "gradient opacity (8th)", 2) if lines[7].strip() else None
+    color = _numbers(lines[8], path, "colour (9th)", 4)
+    _gradient_note(gradient, path)
+    if interp == 0:
+        warnings.warn(f"{path}: its interpolation type is nearest; rcq reads the grid as its gridvolume does "
+                      "(trilinear for a scan)", stacklevel=2)
+    return _preset(path, color, opacity, _shading(shade, ambient, diffuse, specular, power), 1.0,
+                   "3D Slicer volume property file (.vp); opacity per 1 mm (VTK's scalar opacity unit distance "
+                   "default, which a .vp does not store)")
+
+
+def _linear_points(points, where: str, what: str, width: int, value) -> np.ndarray:
+    rows = []
+    for i, p in enumerate(points):
+        mid, sharp = p.get("midpoint", 0.5), p.get("sharpness", 0.0)
+        if mid != 0.5 or sharp != 0.0:
+            raise OptionError(f"{where}: {what} point {i + 1} (x = {p.get('x')}) has midpoint {mid} and sharpness "
+                              f"{sharp}; rcq's TF is linear between points (midpoint 0.5, sharpness 0): set them so "
+                              "in Slicer's or ParaView's editor, or add points where the curve bends")
+        rows.append([float(p.get("x", 0.0)), *value(p)])
+    if not rows:
+        raise OptionError(f"{where}: its {what} has no points")
+    return _unique(np.array(rows, dtype=np.float64).reshape(-1, width))
+
+
+def from_slicer_json(obj: dict, where: str) -> dict:
+    """Slicer's ``.vp.json`` (its first volume property's first component) as a preset object."""
+    props = obj.get("volumeProperties")
+    if not isinstance(props, list) or not props:
+        raise OptionError(f"{where}: a Slicer volume property JSON needs a non-empty 'volumeProperties' list")
+    comps = props[0].get("components") or [{}]
+    c = comps[0]
+    for key in ("rgbTransferFunction", "scalarOpacity"):
+        if not isinstance(c.get(key), dict):
+            raise OptionError(f"{where}: its first component has no {key!r}")
+    color = _linear_points(c["rgbTransferFunction"].get("points", []), where, "colour", 4,
+                           lambda p: [float(v) for v in p.get("color", [0, 0, 0])])
+    opacity = _linear_points(c["scalarOpacity"].get("points", []), where, "scalar opacity", 2,
+                             lambda p: [float(p.get("y", 0.0))])
+    if isinstance(c.get("gradientOpacity"), dict) and not c.get("disableGradientOpacity", False):
+        _gradient_note(_linear_points(c["gradientOpacity"].get("points", []), where, "gradient opacity", 2,
+                                      lambda p: [float(p.get("y", 0.0))]), where)
+    light = c.get("lighting", {})
+    shading = _shading(c.get("shade", True), light.get("ambient", 0.1), light.get("diffuse", 0.7),
+                       light.get("specular", 0.2), light.get("specularPower", 10.0))
+    unit = float(c.get("scalarOpacityUnitDistance", 1.0))
+    if not unit > 0:
+        raise OptionError(f"{where}: its scalarOpacityUnitDistance must be positive (got {unit})")
+    return _preset(where, color, opacity, shading, unit,
+                   f"3D Slicer volume property JSON; opacity per {unit:g} mm (its scalarOpacityUnitDistance)")
+
+
+def from_paraview(obj, where: str) -> dict:
+    """A ParaView colour-map preset file (a list of presets, or one) as a preset object."""
+    presets = obj if isinstance(obj, list) else [obj]
+    if len(presets) != 1:
+        names = ", ".join(repr(p.get("Name", "?")) for p in presets if isinstance(p, dict))
+        raise OptionError(f"{where}: a ParaView preset file with {len(presets)} presets ({names}); rcq takes one: "
+                          "export the one to render on its own (ParaView: Choose Preset, select it, Export)")
+    p = presets[0]
+    name = p.get("Name", os.path.basename(where))
+    if "IndexedColors" in p or "Annotations" in p:
+        raise OptionError(f"{where}: ParaView preset {name!r} is categorical (IndexedColors: a colour per label); "
+                          "rcq's TF is continuous: use a preset with RGBPoints")
+    space = p.get("ColorSpace", "RGB")
+    if space != "RGB":
+        raise OptionError(f"{where}: ParaView preset {name!r} interpolates its colours in {space!r}; rcq interpolates "
+                          "in RGB: set its Color Space to RGB in ParaView's Color Map Editor and export again (or "
+                          "write \"ColorSpace\": \"RGB\" in the file to accept RGB interpolation)")
+    rgb = np.asarray(p.get("RGBPoints", []), dtype=np.float64)
+    if rgb.size == 0 or rgb.size % 4:
+        raise OptionError(f"{where}: ParaView preset {name!r} needs 'RGBPoints' (x r g b per point; got "
+                          f"{rgb.size} numbers)")
+    pts = p.get("Points")
+    if not pts:
+        raise OptionError(f"{where}: ParaView preset {name!r} has colours only ('RGBPoints', no 'Points'); a volume "
+                          "needs an opacity curve: export it with its opacity (Color Map Editor: Save to preset, "
+                          "with opacities) or add \"Points\": [x, opacity, 0.5, 0, ...]")
+    op = np.asarray(pts, dtype=np.float64)
+    if op.size % 4:
+        raise OptionError(f"{where}: ParaView preset {name!r}: 'Points' must be x, opacity, midpoint, sharpness per "
+                          f"point (got {op.size} numbers)")
+    op = op.reshape(-1, 4)
+    bent = np.flatnonzero((op[:, 2] != 0.5) | (op[:, 3] != 0.0))
+    if bent.size:
+        i = int(bent[0])
+        raise OptionError(f"{where}: ParaView preset {name!r}: opacity point {i + 1} (x = {op[i, 0]:g}) has midpoint "
+                          f"{op[i, 2]:g} and sharpness {op[i, 3]:g}; rcq's TF is linear between points (midpoint 0.5, "
+                          "sharpness 0)")
+    return {"name": name, "source": f"ParaView colour-map preset {name!r} ({os.path.basename(where)})",
+            "units": "data", "tf": {"type": "color_opacity", "color": _unique(rgb.reshape(-1, 4)).tolist(),
+                                    "opacity": _unique(op[:, :2]).tolist()}}
+
+
+def is_foreign(obj) -> bool:
+    """Whether a JSON object is a Slicer or ParaView file rather than an rcq preset or TF."""
+    if isinstance(obj, list):
+        return bool(obj) and all(isinstance(p, dict) for p in obj)
+    return isinstance(obj, dict) and ("volumeProperties" in obj or "RGBPoints" in obj)
+
+
+def read(path: str, obj=None) -> dict:
+    """A Slicer ``.vp``/``.vp.json`` or a ParaView preset file as a preset object."""
+    if not os.path.isfile(path):
+        raise OptionError(f"preset file {path!r} does not exist")
+    if path.lower().endswith(".vp"):
+        return read_vp(path)
+    if obj is None:
+        with open(path, encoding="utf-8") as fh:
+            obj = json.load(fh)
+    if isinstance(obj, dict) and "volumeProperties" in obj:
+        return from_slicer_json(obj, path)
+    return from_paraview(obj, path)
