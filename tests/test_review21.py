@@ -456,3 +456,17 @@ def test_scene_tf_names_a_paraview_or_slicer_file(tmp_path):
     for name in ("pv.json", "CT-Bone.vp"):
         with pytest.raises(OptionError, match="rcq scene SCAN --preset FILE"):
             transfer.load(str(tmp_path / name))
+
+
+def test_slicer_sample_distance_is_samples_per_voxel(tmp_path):
+    """The README's mapping for a Slicer user: Slicer's "Normal" quality samples at the smallest spacing over
+    its oversampling factor 2 (vtkMRMLVolumeRenderingDisplayNode::GetSampleDistance), and rcq's h is that
+    smallest spacing, so ``--samples-per-voxel 2`` steps 0.25 mm on a (0.5, 0.7, 1.2) mm scan, as Slicer
+    does (the mean spacing, 0.8 mm, would give 0.4)."""
+    from rcq.io.readers import read_scan
+    from rcq.volume.grid import Grid
+
+    (tmp_path / "ct.vti").write_text(ASCII_VTI, encoding="utf-8")
+    scan = read_scan(str(tmp_path / "ct.vti"))
+    grid = Grid(data=scan.data.astype(np.float32), to_local=np.linalg.inv(scan.to_world))
+    assert abs(grid.voxel_length / 2.0 - 0.25) < 1e-12
