@@ -470,3 +470,24 @@ def test_slicer_sample_distance_is_samples_per_voxel(tmp_path):
     scan = read_scan(str(tmp_path / "ct.vti"))
     grid = Grid(data=scan.data.astype(np.float32), to_local=np.linalg.inv(scan.to_world))
     assert abs(grid.voxel_length / 2.0 - 0.25) < 1e-12
+
+
+@pytest.mark.parametrize("name, text, said", [
+    ("m.vtu", '<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid" version="1.0"><UnstructuredGrid/></VTKFile>',
+     "is VTK XML data of type 'UnstructuredGrid', not a Mitsuba scene: rcq renders"),
+    ("p.pvti", '<?xml version="1.0"?>\n<VTKFile type="PImageData" version="1.0"><PImageData/></VTKFile>',
+     "of type 'PImageData', not a Mitsuba scene: rcq reads one .vti: merge its pieces"),
+    ("ct.xml", ASCII_VTI, "of type 'ImageData', not a Mitsuba scene: name it .vti"),
+])
+def test_other_vtk_xml_files_are_named(tmp_path, name, text, said):
+    """``rcq render mesh.vtu`` (or a .pvti, or a .vti saved under another name).
+
+    Before: ``rcq: error: Error while loading XML file "m.vtu": invalid version number "1.0"`` (Mitsuba's
+    parser on VTK's version attribute). After: one line naming what the file is and what to do (exit 2)."""
+    import subprocess
+    import sys
+
+    (tmp_path / name).write_text(text, encoding="utf-8")
+    r = subprocess.run([sys.executable, "-m", "rcq", "render", name, "-o", "x.png"], cwd=tmp_path,
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and said in r.stderr, r.stderr

@@ -97,9 +97,18 @@ def _root(path: str):
     if not os.path.isfile(path):
         raise SceneError(f"scene file {path!r} does not exist")
     try:
-        return ET.parse(path).getroot()
+        root = ET.parse(path).getroot()
     except ET.ParseError as exc:
         raise SceneError(f"scene file {path!r} is not valid XML: {exc}{not_xml_hint(path)}") from None
+    if root.tag == "VTKFile":  # else Mitsuba's "invalid version number" for VTK's version="1.0"
+        kind = root.get("type", "?")
+        todo = ("name it .vti: rcq reads VTK image data as a scan" if kind == "ImageData" else
+                "rcq reads one .vti: merge its pieces into one (ParaView: open it, File > Save Data as .vti)"
+                if kind == "PImageData" else
+                "rcq renders Mitsuba XML scenes and scans on a regular grid (.vti, .vtk structured points, .nrrd, "
+                ".mha, ...): resample it to an image (ParaView's Resample To Image) and save it as .vti")
+        raise SceneError(f"scene file {path!r} is VTK XML data of type {kind!r}, not a Mitsuba scene: {todo}")
+    return root
 
 
 def scene_defaults(path: str) -> dict:
