@@ -491,3 +491,19 @@ def test_other_vtk_xml_files_are_named(tmp_path, name, text, said):
     r = subprocess.run([sys.executable, "-m", "rcq", "render", name, "-o", "x.png"], cwd=tmp_path,
                        capture_output=True, text=True)
     assert r.returncode == 2 and said in r.stderr, r.stderr
+
+
+def test_vti_negative_spacing_is_a_flipped_axis(tmp_path):
+    """VTK allows a negative spacing (an axis that runs backwards). A .vti with Spacing "-0.5 0.7 1.2" and an
+    identity direction: VTK's GetPoint(1) is (0.5, 2, 3), GetPoint(13) (0.5, 2, 4.2).
+
+    Before (the first .vti reader): ``voxel spacing must be positive (got [-0.5, 0.7, 1.2])``. After: the sign
+    goes into the direction, and the voxel centres are VTK's."""
+    from rcq.io.readers import read_scan
+
+    text = ASCII_VTI.replace('Spacing="0.5 0.7 1.2" Direction="0 -1 0 1 0 0 0 0 1"', 'Spacing="-0.5 0.7 1.2"')
+    (tmp_path / "neg.vti").write_text(text, encoding="utf-8")
+    scan = read_scan(str(tmp_path / "neg.vti"))
+    assert np.allclose(scan.spacing, (0.5, 0.7, 1.2))
+    assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (0.5, 2.0, 3.0), atol=1e-12)
+    assert np.allclose(_voxel_centre_lps(scan, (1, 0, 1)), (0.5, 2.0, 4.2), atol=1e-12)

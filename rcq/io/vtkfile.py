@@ -136,6 +136,9 @@ def read_vti(path: str):
     origin = numbers(image, "Origin", 3, [0, 0, 0])
     spacing = numbers(image, "Spacing", 3, [1, 1, 1])
     direction = numbers(image, "Direction", 9, np.eye(3).ravel()).reshape(3, 3)
+    # VTK allows a negative spacing (an axis that runs backwards): the same points with the sign in the direction
+    direction = direction * np.where(spacing < 0, -1.0, 1.0)
+    spacing = np.abs(spacing)
     # the active scalars of the point data, else of the cell data; else the first array of either
     array, cells = None, False
     for tag in ("PointData", "CellData"):
