@@ -507,3 +507,25 @@ def test_vti_negative_spacing_is_a_flipped_axis(tmp_path):
     assert np.allclose(scan.spacing, (0.5, 0.7, 1.2))
     assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (0.5, 2.0, 3.0), atol=1e-12)
     assert np.allclose(_voxel_centre_lps(scan, (1, 0, 1)), (0.5, 2.0, 4.2), atol=1e-12)
+
+
+def test_legacy_vtk_cell_data_is_not_misread(tmp_path):
+    """A legacy .vtk of structured points whose values are CELL_DATA (5x4x3 points, 24 cells).
+
+    Before: read by ITK as 60 point values, the 24 values followed by 36 copies of the last (23.0), silently.
+    After: refused, naming the cell data and the two ways on (.vti, where cell data is read at the cells'
+    centres, or ParaView's Cell Data to Point Data); the point-data file and a negative spacing still load."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    vals = " ".join(str(i) for i in range(24))
+    head = "# vtk DataFile Version 3.0\nx\nASCII\nDATASET STRUCTURED_POINTS\n"
+    (tmp_path / "cell.vtk").write_text(head + "DIMENSIONS 5 4 3\nSPACING 0.5 0.7 1.2\nORIGIN 1 2 3\nCELL_DATA 24\n"
+                                       f"SCALARS s float 1\nLOOKUP_TABLE default\n{vals}\n", encoding="utf-8")
+    with pytest.raises(SceneError, match="holds CELL_DATA"):
+        read_scan(str(tmp_path / "cell.vtk"))
+    (tmp_path / "neg.vtk").write_text(head + "DIMENSIONS 4 3 2\nSPACING -0.5 0.7 1.2\nORIGIN 1 2 3\nPOINT_DATA 24\n"
+                                      f"SCALARS s float 1\nLOOKUP_TABLE default\n{vals}\n", encoding="utf-8")
+    scan = read_scan(str(tmp_path / "neg.vtk"))
+    assert np.array_equal(scan.data.ravel(), np.arange(24))
+    assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (0.5, 2.0, 3.0), atol=1e-12)

@@ -203,7 +203,7 @@ def read_vti(path: str):
 def check_legacy(path: str) -> None:
     """Refuse a legacy ``.vtk`` that is not structured points (image data), the one kind ITK reads, naming it."""
     with open(path, "rb") as fh:
-        head = fh.read(1024)
+        head = fh.read(4096)
     if not head.startswith(b"# vtk DataFile"):
         raise SceneError(f"scan {path!r} is not a legacy VTK file (it does not begin with '# vtk DataFile')")
     m = re.search(rb"DATASET\s+(\w+)", head)
@@ -212,3 +212,9 @@ def check_legacy(path: str) -> None:
         raise SceneError(f"scan {path!r} is a legacy VTK file of DATASET {kind}, not STRUCTURED_POINTS (image data): "
                          f"rcq renders a regular grid; resample it to an image (ParaView's Resample To Image) "
                          f"and {_HOW}")
+    first = re.search(rb"\b(POINT_DATA|CELL_DATA)\s", head)
+    if first is not None and first.group(1) == b"CELL_DATA":  # ITK's reader takes them for point data
+        raise SceneError(f"scan {path!r} holds CELL_DATA (a value per cell), which ITK's legacy VTK reader takes for "
+                         "a value per point (shifted by half a voxel and padded): save it as .vti, where rcq reads "
+                         "cell data at the cells' centres, or turn it into point data (ParaView: Cell Data to Point "
+                         "Data)")
