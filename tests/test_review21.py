@@ -529,3 +529,21 @@ def test_legacy_vtk_cell_data_is_not_misread(tmp_path):
     scan = read_scan(str(tmp_path / "neg.vtk"))
     assert np.array_equal(scan.data.ravel(), np.arange(24))
     assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (0.5, 2.0, 3.0), atol=1e-12)
+
+
+def test_vti_without_active_scalars_passes_over_masks(tmp_path):
+    """A .vti whose point data names no active scalars and lists ParaView's vtkValidPointMask first (as a
+    Resample To Image output saved after its arrays were edited).
+
+    Before (the first .vti reader): the mask was read, a volume of 1s, silently. After: the data array, and
+    with a second data array beside it a warning naming the one read and the others."""
+    from rcq.io.readers import read_scan
+
+    mask = '<DataArray type="Int8" Name="vtkValidPointMask" format="ascii">' + " 1" * 24 + "</DataArray>\n"
+    text = ASCII_VTI.replace('<PointData Scalars="density">', "<PointData>\n" + mask)
+    (tmp_path / "a.vti").write_text(text, encoding="utf-8")
+    assert np.array_equal(read_scan(str(tmp_path / "a.vti")).data, VALUES)
+    other = '<DataArray type="Float32" Name="speed" format="ascii">' + " 0" * 24 + "</DataArray>\n"
+    (tmp_path / "b.vti").write_text(text.replace("    </PointData>", other + "    </PointData>"), encoding="utf-8")
+    with pytest.warns(UserWarning, match="read its first array, 'density', of 'density', 'speed'"):
+        assert np.array_equal(read_scan(str(tmp_path / "b.vti")).data, VALUES)

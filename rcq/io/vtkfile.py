@@ -7,7 +7,8 @@ axis c), and its arrays in ``<PointData>`` (a value per point: the voxel centres
 ``ascii``, inline ``binary`` (base64) and ``appended`` (raw or base64), uncompressed or compressed by
 zlib (VTK's and ParaView's default) or LZMA, with UInt32 or UInt64 headers, either byte order (the
 format's definition: VTK's "VTK File Formats", XML section). The array read is the ``Scalars`` the point
-(else cell) data names active, else its first; it must have one component.
+(else cell) data names active, else its first (ParaView's ``vtkValidPointMask`` and ghost arrays passed
+over; with a warning where others remain); it must have one component.
 
 VTK's frame has no patient orientation: its coordinates are taken as ITK's physical space (LPS), as ITK
 and 3D Slicer take a legacy ``.vtk``'s (read by SimpleITK's VTK image reader), so the same volume saved
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import base64
 import re
+import warnings
 import xml.etree.ElementTree as ET
 import zlib
 
@@ -27,6 +29,8 @@ from rcq.errors import SceneError
 
 _TYPES = {"Int8": "i1", "UInt8": "u1", "Int16": "i2", "UInt16": "u2", "Int32": "i4", "UInt32": "u4",
           "Int64": "i8", "UInt64": "u8", "Float32": "f4", "Float64": "f8"}
+#: arrays VTK and ParaView add beside the data (Resample To Image's mask, ghost levels)
+_MASKS = ("vtkValidPointMask", "vtkGhostType", "vtkGhostLevels")
 _HOW = ("save it from ParaView (File > Save Data) or VTK (vtkXMLImageDataWriter) as image data with one "
         "scalar array, or as .mha (vtkMetaImageWriter)")
 
@@ -144,9 +148,17 @@ def read_vti(path: str):
     for tag in ("PointData", "CellData"):
         group = piece.find(tag)
         arrays = group.findall("DataArray") if group is not None else []
+        # ParaView's masks (Resample To Image's vtkValidPointMask, ghost levels) are not the data
+        arrays = [a for a in arrays if a.get("Name") not in _MASKS] or arrays
         if arrays:
             active = group.get("Scalars")
-            array = next((a for a in arrays if active is not None and a.get("Name") == active), arrays[0])
+            array = next((a for a in arrays if active is not None and a.get("Name") == active), None)
+            if array is None:
+                array = arrays[0]
+                if len(arrays) > 1:
+                    warnings.warn(f"scan {path!r}: its {tag} names no active scalars; read its first array, "
+                                  f"{array.get('Name', '')!r}, of {', '.join(repr(a.get('Name', '')) for a in arrays)} "
+                                  "(to render another, make it the active scalars, or save it alone)", stacklevel=3)
             cells = tag == "CellData"
             break
     if array is None:
