@@ -547,3 +547,65 @@ def test_vti_without_active_scalars_passes_over_masks(tmp_path):
     (tmp_path / "b.vti").write_text(text.replace("    </PointData>", other + "    </PointData>"), encoding="utf-8")
     with pytest.warns(UserWarning, match="read its first array, 'density', of 'density', 'speed'"):
         assert np.array_equal(read_scan(str(tmp_path / "b.vti")).data, VALUES)
+
+
+SLICER_PRESETS_XML = """<?xml version="1.0" encoding="UTF-8"?>
+<MRML>
+  <VolumeProperty name="CT-AAA" interpolation="1" shade="1" diffuse="0.9" ambient="0.1" specular="0.2"
+    specularPower="10" scalarOpacity="12 -3024 0 143.556 0 166.222 0.686275 214.389 0.696078 419.736 0.833333 3071
+    0.803922" gradientOpacity="4 0 1 255 1" colorTransfer="24 -3024 0 0 0 143.556 0.615686 0.356863 0.184314 166.222
+    0.882353 0.603922 0.290196 214.389 1 1 1 419.736 1 0.937033 0.954531 3071 0.827451 0.658824 1"/>
+  <VolumeProperty name="CT-Bone" interpolation="1" shade="1" diffuse="0.9" ambient="0.1" specular="0.2"
+    specularPower="10" scalarOpacity="8 -3024 0 -16.4458 0 641.385 0.715686 3071 0.705882"
+    gradientOpacity="4 0 1 255 1" colorTransfer="16 -3024 0 0 0 -16.4458 0.729412 0.254902 0.301961 641.385 0.905882
+    0.815686 0.552941 3071 1 1 1"/>
+</MRML>
+"""
+PV_XML = """<ColorMaps>
+<ColorMap name="ramp" space="RGB">
+<Point x="-1000" o="0" r="0" g="0" b="0"/>
+<Point x="300" o="0.2" r="0.9" g="0.8" b="0.6"/>
+<Point x="1500" o="0.8" r="1" g="1" b="1"/>
+<NaN r="1" g="1" b="0"/>
+</ColorMap>
+</ColorMaps>
+"""
+
+
+def test_slicer_presets_xml_and_mrml_volume_property(tmp_path):
+    """Slicer's presets.xml (or a .mrml scene: the same VolumeProperty elements) as --preset, one chosen by
+    ``FILE#NAME``.
+
+    Before: ``'preset' must be one of ct-angio, ... or a .json file (got 'presets.xml#CT-Bone')``. After:
+    CT-Bone from the XML equals the bundled ct-bone point for point; a file of two without a name, or a name
+    it lacks, is refused listing the names it holds."""
+    from rcq.errors import OptionError
+    from rcq.scan import presets
+
+    (tmp_path / "presets.xml").write_text(SLICER_PRESETS_XML, encoding="utf-8")
+    (tmp_path / "scene.mrml").write_text(SLICER_PRESETS_XML, encoding="utf-8")
+    ours, _ = presets.resolve(presets.load("ct-bone"), np.zeros(1))
+    for f in ("presets.xml", "scene.mrml"):
+        p = presets.load(str(tmp_path / f) + "#CT-Bone")
+        assert np.array_equal(presets.resolve(p, np.zeros(1))[0].points, ours.points)
+        assert p.name == "CT-Bone" and p.opacity_unit_distance == 1.0 and p.shading["shininess"] == 10.0
+    with pytest.raises(OptionError, match=r"holds 2 Slicer VolumeProperty elements \('CT-AAA', 'CT-Bone'\)"):
+        presets.load(str(tmp_path / "presets.xml"))
+    with pytest.raises(OptionError, match="no Slicer VolumeProperty named 'Nope'; it holds 'CT-AAA', 'CT-Bone'"):
+        presets.load(str(tmp_path / "presets.xml") + "#Nope")
+
+
+def test_paraview_xml_colour_map(tmp_path):
+    """ParaView's XML colour maps (``<ColorMap name space><Point x o r g b/>``): read as its JSON presets are
+    (opacity 0.2 and colour (0.9, 0.8, 0.6) at 300); a Diverging one is refused, as in JSON (before: 'not valid
+    JSON')."""
+    from rcq.errors import OptionError
+    from rcq.scan import presets
+
+    (tmp_path / "maps.xml").write_text(PV_XML, encoding="utf-8")
+    tf, _ = presets.resolve(presets.load(str(tmp_path / "maps.xml")), np.zeros(1))
+    rgb, a = tf.eval_ref(np.array([300.0]))
+    assert np.allclose(rgb[0], [0.9, 0.8, 0.6]) and np.allclose(a, [0.2])
+    (tmp_path / "div.xml").write_text(PV_XML.replace('space="RGB"', 'space="Diverging"'), encoding="utf-8")
+    with pytest.raises(OptionError, match="interpolates its colours in 'Diverging'"):
+        presets.load(str(tmp_path / "div.xml"))

@@ -15,6 +15,11 @@
   ``ColorSpace``. ParaView rescales a preset to the data's range when it applies one; rcq takes the values
   as they are (data units), and warns where they miss the data.
 
+* **Slicer's XML** (its ``presets.xml``, a ``.mrml`` scene): the ``VolumeProperty`` elements, whose
+  ``scalarOpacity``, ``gradientOpacity`` and ``colorTransfer`` attributes are the ``.vp`` lines; and
+  **ParaView's XML colour maps** (``<ColorMap name space>`` of ``<Point x o r g b/>``). A file of several
+  takes ``FILE#NAME``.
+
 What rcq cannot render as the file means is refused, naming it: a midpoint other than 0.5 or a
 sharpness other than 0 (VTK's curved segments), a ParaView colour space other than RGB (rcq interpolates
 colours in RGB), a categorical (``IndexedColors``) preset, a preset without an opacity curve, and a file
@@ -32,8 +37,10 @@ import numpy as np
 
 from rcq.errors import OptionError
 
+#: Slicer's presets.xml and .mrml scenes (VolumeProperty elements), ParaView's XML colour maps (ColorMap)
+XML_SUFFIXES = (".xml", ".mrml")
 #: the suffixes read here (``.json`` is read here only when it holds a Slicer or ParaView file)
-SUFFIXES = (".vp", ".vp.json")
+SUFFIXES = (".vp", ".vp.json") + XML_SUFFIXES
 
 
 def _numbers(line: str, where: str, what: str, width: int) -> np.ndarray:
@@ -193,6 +200,77 @@ def from_paraview(obj, where: str) -> dict:
                                     "opacity": _unique(op[:, :2]).tolist()}}
 
 
+def _pick(found: list, name: str | None, where: str, what: str):
+    """The one element of ``found`` ((name, element) pairs) named ``name``, or the only one."""
+    names = [n for n, _ in found]
+    if name is not None:
+        hit = [e for n, e in found if n == name]
+        if not hit:
+            raise OptionError(f"{where}: no {what} named {name!r}; it holds {', '.join(map(repr, names)) or 'none'}")
+        return hit[0]
+    if len(found) != 1:
+        listed = ", ".join(map(repr, names)) or "none"
+        raise OptionError(f"{where} holds {len(found)} {what} elements ({listed}); name the one to render: "
+                          f"--preset '{where}#NAME'")
+    return found[0][1]
+
+
+def read_xml(path: str, name: str | None = None) -> dict:
+    """A VolumeProperty of a Slicer XML (its presets.xml, a .mrml scene) or a ColorMap of ParaView's XML
+    colour maps (``<ColorMap name space><Point x o r g b/>...``), by ``name`` where the file holds several."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise OptionError(f"{path}: not valid XML ({exc})") from None
+    props = [(e.get("name", ""), e) for e in root.iter("VolumeProperty")]
+    maps = [(e.get("name", ""), e) for e in root.iter("ColorMap")]
+    if props:
+        e = _pick(props, name, path, "Slicer VolumeProperty")
+        where = f"{path}#{e.get('name', '')}"
+        for key in ("scalarOpacity", "colorTransfer"):
+            if not e.get(key):
+                raise OptionError(f"{where}: its VolumeProperty has no {key!r}")
+        opacity = _numbers(e.get("scalarOpacity"), where, "scalarOpacity", 2)
+        color = _numbers(e.get("colorTransfer"), where, "colorTransfer", 4)
+        if e.get("gradientOpacity"):
+            _gradient_note(_numbers(e.get("gradientOpacity"), where, "gradientOpacity", 2), where)
+        try:
+            shading = _shading(int(float(e.get("shade", "0"))), e.get("ambient", 0.1), e.get("diffuse", 0.7),
+                               e.get("specular", 0.2), e.get("specularPower", 10.0))
+        except ValueError:
+            raise OptionError(f"{where}: its shading attributes must be numbers") from None
+        out = _preset(where, color, opacity, shading, 1.0,
+                      f"3D Slicer VolumeProperty {e.get('name', '')!r} ({os.path.basename(path)}); opacity per 1 mm "
+                      "(VTK's default scalar opacity unit distance, which the file does not store)")
+        out["name"] = e.get("name", "") or out["name"]
+        return out
+    if maps:
+        e = _pick(maps, name, path, "ParaView ColorMap")
+        cmap = e.get("name", "")
+        space = e.get("space", "RGB")
+        if space != "RGB":
+            raise OptionError(f"{path}: ParaView ColorMap {cmap!r} interpolates its colours in {space!r}; rcq "
+                              "interpolates in RGB: set its Color Space to RGB in ParaView and export again (or "
+                              "write space=\"RGB\" in the file to accept RGB interpolation)")
+        try:
+            rows = np.array([[float(p.get(k, "nan")) for k in ("x", "r", "g", "b", "o")] for p in e.iter("Point")])
+        except ValueError:
+            raise OptionError(f"{path}: ParaView ColorMap {cmap!r}: its Points' x, r, g, b, o must be "
+                              "numbers") from None
+        if rows.size == 0:
+            raise OptionError(f"{path}: ParaView ColorMap {cmap!r} has no Point")
+        if np.isnan(rows[:, 4]).all():
+            raise OptionError(f"{path}: ParaView ColorMap {cmap!r} has colours only (no 'o' opacity on its Points); a "
+                              "volume needs an opacity curve: export it with its opacities")
+        rows = _unique(rows)
+        return {"name": cmap or os.path.basename(path), "units": "data",
+                "source": f"ParaView XML colour map {cmap!r} ({os.path.basename(path)})",
+                "tf": {"type": "color_opacity", "color": rows[:, :4].tolist(), "opacity": rows[:, [0, 4]].tolist()}}
+    raise OptionError(f"{path}: holds neither a 3D Slicer VolumeProperty nor a ParaView ColorMap")
+
+
 def is_foreign(obj) -> bool:
     """Whether a JSON object is a Slicer or ParaView file rather than an rcq preset or TF."""
     if isinstance(obj, list):
@@ -202,8 +280,13 @@ def is_foreign(obj) -> bool:
 
 def read(path: str, obj=None) -> dict:
     """A Slicer ``.vp``/``.vp.json`` or a ParaView preset file as a preset object."""
+    name = None
+    if "#" in path and path.rsplit("#", 1)[0].lower().endswith(XML_SUFFIXES):
+        path, name = path.rsplit("#", 1)
     if not os.path.isfile(path):
         raise OptionError(f"preset file {path!r} does not exist")
+    if path.lower().endswith(XML_SUFFIXES):
+        return read_xml(path, name)
     if path.lower().endswith(".vp"):
         return read_vp(path)
     if obj is None:

@@ -101,7 +101,8 @@ def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
             raise OptionError("preset 'auto' picks a preset from the data; no data given")
         lo, hi = float(np.min(data)), float(np.max(data))
         name_or_path = "ct-bone" if -3100 <= lo <= -900 and hi <= 4000 else "mr-generic"
-    if name_or_path.lower().endswith(foreign.SUFFIXES):  # 3D Slicer's volume property files
+    if name_or_path.lower().endswith(foreign.SUFFIXES) or (  # 3D Slicer's and ParaView's files
+            "#" in name_or_path and name_or_path.rsplit("#", 1)[0].lower().endswith(foreign.XML_SUFFIXES)):
         return from_json(foreign.read(name_or_path), where=name_or_path)
     if name_or_path.endswith(".json") or os.sep in name_or_path:
         obj = read_json(name_or_path, "preset file")
