@@ -609,3 +609,15 @@ def test_paraview_xml_colour_map(tmp_path):
     (tmp_path / "div.xml").write_text(PV_XML.replace('space="RGB"', 'space="Diverging"'), encoding="utf-8")
     with pytest.raises(OptionError, match="interpolates its colours in 'Diverging'"):
         presets.load(str(tmp_path / "div.xml"))
+
+
+def test_preset_help_names_the_foreign_files(tmp_path):
+    """``rcq render --help``: --preset names the Slicer and ParaView files it reads (before: '... or a preset
+    or TF .json file' only)."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "rcq", "render", "--help"], cwd=tmp_path, capture_output=True,
+                       text=True)
+    text = " ".join(r.stdout.split())
+    assert r.returncode == 0 and "3D Slicer .vp, .vp.json, presets.xml or .mrml" in text, text
