@@ -621,3 +621,34 @@ def test_preset_help_names_the_foreign_files(tmp_path):
                        text=True)
     text = " ".join(r.stdout.split())
     assert r.returncode == 0 and "3D Slicer .vp, .vp.json, presets.xml or .mrml" in text, text
+
+
+@pytest.mark.parametrize("name, text", [
+    ("pv.json", '[{"ColorSpace": "RGB", "RGBPoints": "abc", "Points": [0, 0, 0.5, 0]}]'),
+    ("pv.json", '[{"ColorSpace": "RGB", "RGBPoints": [0, 0, 0, 0], "Points": {"a": 1}}]'),
+    ("v.vp.json", '{"volumeProperties": [{"components": "x"}]}'),
+    ("v.vp.json", '{"volumeProperties": [{"components": [{"scalarOpacity": {"points": [{"x": "a"}]}, '
+                  '"rgbTransferFunction": {"points": [{"x": 0}]}}]}]}'),
+])
+def test_foreign_files_of_wrong_types_are_one_line(tmp_path, name, text):
+    """A ParaView or Slicer file with a field of another type (a string for RGBPoints, a dict for Points, a
+    string for components, a string x): one OptionError naming the file (before this fix: ValueError,
+    TypeError and AttributeError tracebacks, found by feeding such files)."""
+    from rcq.errors import OptionError
+    from rcq.scan import presets
+
+    (tmp_path / name).write_text(text, encoding="utf-8")
+    with pytest.raises(OptionError, match="is not a Slicer or ParaView transfer function rcq can read"):
+        presets.load(str(tmp_path / name))
+
+
+def test_damaged_vti_attributes_are_one_line(tmp_path):
+    """A .vti whose Origin is not numbers (a damaged file): one SceneError (before this fix: a ValueError
+    traceback, found by damaging VTK's files at random: 1 of 540; after, 1500 damaged files gave a
+    SceneError or a volume)."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    (tmp_path / "d.vti").write_text(ASCII_VTI.replace('Origin="1 2 3"', 'Origin="1 HDj 3"'), encoding="utf-8")
+    with pytest.raises(SceneError, match="could not be read .* the file is damaged"):
+        read_scan(str(tmp_path / "d.vti"))

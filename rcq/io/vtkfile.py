@@ -109,6 +109,13 @@ def _split(path: str) -> tuple[bytes, bytes | None]:
 
 def read_vti(path: str):
     """A ``.vti`` as ``(data (Z, Y, X), spacing, origin, direction)``, the geometry in VTK's (LPS) frame."""
+    try:
+        return _read_vti(path)
+    except ValueError as exc:  # an attribute that is not the number it should be (Origin, offset, ...)
+        raise SceneError(f"scan {path!r}: its VTK XML could not be read ({exc}): the file is damaged") from None
+
+
+def _read_vti(path: str):
     head, appended = _split(path)
     try:
         root = ET.fromstring(head)

@@ -280,6 +280,16 @@ def is_foreign(obj) -> bool:
 
 def read(path: str, obj=None) -> dict:
     """A Slicer ``.vp``/``.vp.json`` or a ParaView preset file as a preset object."""
+    try:
+        return _read(path, obj)
+    except OptionError:  # (a ValueError too) already says what is wrong
+        raise
+    except (ValueError, TypeError, AttributeError, KeyError) as exc:  # a field of another type than the format's
+        raise OptionError(f"preset file {path!r} is not a Slicer or ParaView transfer function rcq can read: a "
+                          f"field has another type than the format's ({type(exc).__name__}: {exc})") from None
+
+
+def _read(path: str, obj) -> dict:
     name = None
     if "#" in path and path.rsplit("#", 1)[0].lower().endswith(XML_SUFFIXES):
         path, name = path.rsplit("#", 1)
