@@ -89,14 +89,14 @@ OPTIONS: tuple[Option, ...] = (
            "file relative to the scene", affects=_TF),
     Option("tf_points", "string", None,
            "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing, colour and "
-           "opacity per voxel length in [0, 1]", affects=_TF),
+           "opacity per voxel length (or per `opacity_unit_distance`) in [0, 1]", affects=_TF),
     Option("tf_lo", "float", None, "lower end of a `window` TF's window (at most `tf_hi`)", affects=_TF,
            traverse=True),
     Option("tf_hi", "float", None, "upper end of a `window` TF's window", affects=_TF, traverse=True),
     Option("tf_color", "rgb", (1.0, 1.0, 1.0), "colour inside a `window` TF's window, or of a `levoy` TF",
            lo=0.0, hi=1.0, affects=_TF, traverse=True),
-    Option("tf_alpha", "float", 1.0, "opacity per voxel length inside the window (`window`) or on the "
-           "iso-surface (`levoy`)", lo=0.0, hi=1.0, affects=_TF, traverse=True),
+    Option("tf_alpha", "float", 1.0, "opacity per voxel length (or per `opacity_unit_distance`) inside the "
+           "window (`window`) or on the iso-surface (`levoy`)", lo=0.0, hi=1.0, affects=_TF, traverse=True),
     Option("tf_outside_color", "rgb", (0.0, 0.0, 0.0), "colour outside a `window` TF's window (opacity 0 there)",
            lo=0.0, hi=1.0, affects=_TF, traverse=True),
     Option("tf_iso", "float", None, "iso-value of a `levoy` TF (2D: value and gradient magnitude, Levoy 1988)",
