@@ -333,8 +333,9 @@ def test_slicer_vp_file_is_a_preset(tmp_path):
     Before: ``rcq: error: 'preset' must be one of ct-angio, ... or a .json file (got 'CT-Bone.vp')`` (and
     ``./CT-Bone.vp``: ``is not valid JSON: Extra data``). After: read as Slicer reads it: the TF equals the
     bundled ct-bone's (taken from the same Slicer preset) point for point, Phong with Slicer's ambient 0.1,
-    diffuse 0.9, specular 0.2, power 10, and the opacities per 1 mm (VTK's default unit distance, which a .vp
-    does not store), written into the scene as opacity_unit_distance=1."""
+    diffuse 0.9, specular 0.2, power 10, and the opacities per voxel, as Slicer's default (GPU) ray caster
+    takes VTK's unit distance 1 in voxel coordinates: the scene ``rcq scene --preset CT-Bone.vp`` writes is
+    the one ``--preset ct-bone`` writes, but for the preset's name in its comment."""
     import subprocess
     import sys
 
@@ -346,12 +347,16 @@ def test_slicer_vp_file_is_a_preset(tmp_path):
     theirs, _ = presets.resolve(p, np.zeros(1))
     assert np.array_equal(ours.points, theirs.points)
     assert p.shading == {"shading": "phong", "ambient": 0.1, "diffuse": 0.9, "specular": 0.2, "shininess": 10.0}
-    assert p.opacity_unit_distance == 1.0
+    assert p.unit_distance((0.5, 0.5, 0.5)) == 0.0
     _ct(tmp_path)
-    r = subprocess.run([sys.executable, "-m", "rcq", "scene", "ct.nii.gz", "--preset", "CT-Bone.vp", "-o",
-                        "m/ct.xml"], cwd=tmp_path, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    assert '<float name="opacity_unit_distance" value="1.0"/>' in (tmp_path / "m" / "ct.xml").read_text()
+    body = {}
+    for preset in ("CT-Bone.vp", "ct-bone"):
+        r = subprocess.run([sys.executable, "-m", "rcq", "scene", "ct.nii.gz", "--preset", preset, "-o",
+                            f"out-{preset}/ct.xml"], cwd=tmp_path, capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        text = (tmp_path / f"out-{preset}" / "ct.xml").read_text()
+        body[preset] = re.sub(r'value="(\d+)\.0"', r'value="\1"', text[text.index("<scene"):])  # 10.0 is 10
+    assert body["CT-Bone.vp"] == body["ct-bone"]
 
 
 def test_slicer_vp_steps_and_gradient_opacity(tmp_path):
@@ -371,8 +376,9 @@ def test_slicer_vp_steps_and_gradient_opacity(tmp_path):
 
 
 def test_slicer_vp_json_unit_distance(tmp_path):
-    """Slicer 5's JSON volume property (``.vp.json``): its scalarOpacityUnitDistance (2.5 here) becomes
-    opacity_unit_distance; a point with a midpoint other than 0.5 is refused, naming it."""
+    """Slicer 5's JSON volume property (``.vp.json``): its scalarOpacityUnitDistance (2.5 here) is in voxels,
+    as Slicer's GPU ray caster reads it: 1.25 mm on a scan of 0.5 mm smallest spacing; a point with a
+    midpoint other than 0.5 is refused, naming it."""
     import json
 
     from rcq.errors import OptionError
@@ -391,7 +397,7 @@ def test_slicer_vp_json_unit_distance(tmp_path):
             "gradientOpacity": pts([[0, 1], [255, 1]], "y")}]}]}
     (tmp_path / "v.vp.json").write_text(json.dumps(obj), encoding="utf-8")
     p = presets.load(str(tmp_path / "v.vp.json"))
-    assert p.opacity_unit_distance == 2.5 and p.shading["shininess"] == 20.0
+    assert p.unit_distance((0.5, 0.7, 1.2)) == 1.25 and p.shading["shininess"] == 20.0
     tf, _ = presets.resolve(p, np.zeros(1))
     assert np.allclose(tf.points[:, 4], [0.0, 0.4])
     obj["volumeProperties"][0]["components"][0]["scalarOpacity"]["points"][1]["midpoint"] = 0.3
@@ -588,7 +594,7 @@ def test_slicer_presets_xml_and_mrml_volume_property(tmp_path):
     for f in ("presets.xml", "scene.mrml"):
         p = presets.load(str(tmp_path / f) + "#CT-Bone")
         assert np.array_equal(presets.resolve(p, np.zeros(1))[0].points, ours.points)
-        assert p.name == "CT-Bone" and p.opacity_unit_distance == 1.0 and p.shading["shininess"] == 10.0
+        assert p.name == "CT-Bone" and p.unit_distance((0.5, 0.5, 0.5)) == 0.0 and p.shading["shininess"] == 10.0
     with pytest.raises(OptionError, match=r"holds 2 Slicer VolumeProperty elements \('CT-AAA', 'CT-Bone'\)"):
         presets.load(str(tmp_path / "presets.xml"))
     with pytest.raises(OptionError, match="no Slicer VolumeProperty named 'Nope'; it holds 'CT-AAA', 'CT-Bone'"):

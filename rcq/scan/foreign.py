@@ -5,11 +5,13 @@
   ambient, specular, specular power, then the scalar opacity ``N x a x a ...``, the gradient opacity
   ``N g a ...`` and the colour ``N x r g b ...`` (N: the count of numbers that follow). Its points are
   linear (VTK's midpoint 0.5, sharpness 0); a value repeated is nudged up, as Slicer does. The file holds
-  no scalar opacity unit distance: VTK's default, 1 (mm), is taken.
+  no scalar opacity unit distance: VTK's default, 1, which Slicer's default renderer (VTK's GPU ray caster,
+  given the volume in voxel coordinates: Slicer issue 3716) reads as one voxel, rcq's own default. Slicer's
+  CPU ray caster reads it as 1 mm: ``--raycast opacity_unit_distance=1``.
 * **Slicer's JSON volume property** ``.vp.json`` (``vtkMRMLVolumePropertyJsonStorageNode``): the first
   entry of ``volumeProperties``, its first component's ``rgbTransferFunction``, ``scalarOpacity``,
   ``gradientOpacity`` (``points`` of ``x``, ``y`` or ``color``, ``midpoint``, ``sharpness``),
-  ``shade``, ``lighting`` and ``scalarOpacityUnitDistance`` (default 1).
+  ``shade``, ``lighting`` and ``scalarOpacityUnitDistance`` (default 1), in voxels as above.
 * **ParaView's colour-map presets** (``.json``, *Choose Preset > Export*): a list of presets (or one),
   each with ``RGBPoints`` (``x r g b ...``), ``Points`` (opacity ``x a midpoint sharpness ...``) and
   ``ColorSpace``. ParaView rescales a preset to the data's range when it applies one; rcq takes the values
@@ -82,11 +84,14 @@ def _gradient_note(rows: np.ndarray | None, where: str) -> None:
                       "out: rcq's TF is of the value only; the image is that of a gradient opacity of 1", stacklevel=3)
 
 
-def _preset(where: str, color, opacity, shading: dict, unit: float, source: str) -> dict:
-    return {"name": os.path.basename(where), "source": source, "units": "data",
-            "tf": {"type": "color_opacity", "color": np.asarray(color).tolist(),
-                   "opacity": np.asarray(opacity).tolist()},
-            "shading": shading, "opacity_unit_distance": float(unit)}
+def _preset(where: str, color, opacity, shading: dict, voxels: float, source: str) -> dict:
+    out = {"name": os.path.basename(where), "source": source, "units": "data",
+           "tf": {"type": "color_opacity", "color": np.asarray(color).tolist(),
+                  "opacity": np.asarray(opacity).tolist()},
+           "shading": shading}
+    if voxels != 1.0:  # the opacities per this many voxels (Slicer's GPU ray caster's unit distance)
+        out["opacity_unit_voxels"] = float(voxels)
+    return out
 
 
 def read_vp(path: str) -> dict:
@@ -113,8 +118,8 @@ def read_vp(path: str) -> dict:
         warnings.warn(f"{path}: its interpolation type is nearest; rcq reads the grid as its gridvolume does "
                       "(trilinear for a scan)", stacklevel=2)
     return _preset(path, color, opacity, _shading(shade, ambient, diffuse, specular, power), 1.0,
-                   "3D Slicer volume property file (.vp); opacity per 1 mm (VTK's scalar opacity unit distance "
-                   "default, which a .vp does not store)")
+                   "3D Slicer volume property file (.vp); opacity per voxel, as Slicer's GPU ray caster reads it "
+                   "(VTK's default unit distance 1, in voxel coordinates; a .vp does not store it)")
 
 
 def _linear_points(points, where: str, what: str, width: int, value) -> np.ndarray:
@@ -155,7 +160,8 @@ def from_slicer_json(obj: dict, where: str) -> dict:
     if not unit > 0:
         raise OptionError(f"{where}: its scalarOpacityUnitDistance must be positive (got {unit})")
     return _preset(where, color, opacity, shading, unit,
-                   f"3D Slicer volume property JSON; opacity per {unit:g} mm (its scalarOpacityUnitDistance)")
+                   f"3D Slicer volume property JSON; opacity per {unit:g} voxel(s) (its scalarOpacityUnitDistance, "
+                   "as Slicer's GPU ray caster reads it)")
 
 
 def from_paraview(obj, where: str) -> dict:
@@ -242,8 +248,8 @@ def read_xml(path: str, name: str | None = None) -> dict:
         except ValueError:
             raise OptionError(f"{where}: its shading attributes must be numbers") from None
         out = _preset(where, color, opacity, shading, 1.0,
-                      f"3D Slicer VolumeProperty {e.get('name', '')!r} ({os.path.basename(path)}); opacity per 1 mm "
-                      "(VTK's default scalar opacity unit distance, which the file does not store)")
+                      f"3D Slicer VolumeProperty {e.get('name', '')!r} ({os.path.basename(path)}); opacity per "
+                      "voxel, as Slicer's GPU ray caster reads it")
         out["name"] = e.get("name", "") or out["name"]
         return out
     if maps:

@@ -38,7 +38,8 @@ from rcq.scan import foreign
 
 SHADING_KEYS = ("shading", "ambient", "diffuse", "specular", "shininess")
 #: the keys of a preset file (``comment``: a note, JSON having no comments)
-PRESET_KEYS = ("name", "description", "source", "comment", "units", "tf", "shading", "opacity_unit_distance")
+PRESET_KEYS = ("name", "description", "source", "comment", "units", "tf", "shading", "opacity_unit_distance",
+               "opacity_unit_voxels")
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,14 @@ class Preset:
     source: str = ""
     #: the length (mm) the TF's opacities are per, as raycast's option (0: the voxel length)
     opacity_unit_distance: float = 0.0
+    #: or a number of voxels (the scan's smallest spacing times it; 0 or 1: per voxel)
+    opacity_unit_voxels: float = 0.0
+
+    def unit_distance(self, spacing) -> float:
+        """raycast's ``opacity_unit_distance`` for a scan of ``spacing`` (mm): 0 keeps the voxel length."""
+        if self.opacity_unit_voxels and self.opacity_unit_voxels != 1.0:
+            return float(self.opacity_unit_voxels * np.min(spacing))
+        return self.opacity_unit_distance
 
 
 def names() -> list[str]:
@@ -83,9 +92,15 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
     if isinstance(unit, bool) or not isinstance(unit, (int, float)) or not (unit == 0 or 1e-6 <= unit <= 1e6):
         raise OptionError(f"{where}: 'opacity_unit_distance' must be 0 (the voxel length) or a length in mm in "
                           f"[1e-06, 1e+06] (got {unit!r})")
+    voxels = obj.get("opacity_unit_voxels", 0.0)
+    if isinstance(voxels, bool) or not isinstance(voxels, (int, float)) or not (voxels == 0 or 1e-6 <= voxels <= 1e6):
+        raise OptionError(f"{where}: 'opacity_unit_voxels' must be 0 or a number of voxels in [1e-06, 1e+06] "
+                          f"(got {voxels!r})")
+    if unit and voxels:
+        raise OptionError(f"{where}: give 'opacity_unit_distance' (mm) or 'opacity_unit_voxels', not both")
     preset = Preset(name=obj.get("name", where), tf=obj["tf"], units=units, shading=dict(shading),
                     description=obj.get("description", ""), source=obj.get("source", ""),
-                    opacity_unit_distance=float(unit))
+                    opacity_unit_distance=float(unit), opacity_unit_voxels=float(voxels))
     if units == "data":
         transfer.from_json(preset.tf)  # validate now, with the file's name in the error
     elif preset.tf.get("type") not in ("linear", "color_opacity", "colormap"):

@@ -65,7 +65,8 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
     background = tuple(float(b) for b in np.broadcast_to(np.asarray(background, dtype=np.float64).ravel(), (3,)))
     if not all(math.isfinite(b) and b >= 0 for b in background):  # Mitsuba drops NaN samples: black, silently
         raise OptionError(f"'background' must be finite radiances >= 0 (got {list(background)})")
-    unit = {"opacity_unit_distance": p.opacity_unit_distance} if p.opacity_unit_distance else {}  # mm, as Slicer's
+    u = p.unit_distance(scan.spacing)  # mm; 0: per voxel length
+    unit = {"opacity_unit_distance": u} if u else {}
     settings = SceneSettings(azimuth=az, elevation=el, res=res, spp=spp, samples_per_voxel=samples_per_voxel,
                              background=tuple(background), shading=dict(p.shading, **unit),
                              light=1.0 if p.shading.get("shading", "none") != "none" else 0.0)
