@@ -34,7 +34,8 @@ def test_the_termination_range_printed_is_the_one_enforced(capsys):
     # every other numeric option takes both ends of the range the table prints (a TF or a mode where needed)
     window = {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}
     needs = {"tf_alpha": window, "tf_color": window, "tf_outside_color": window,
-             "storage_bits": {**window, "order": "pre"}, "preintegration_table": {**window, "order": "preintegrated"}}
+             "storage_bits": {**window, "order": "pre"}, "preintegration_table": {**window, "order": "preintegrated"},
+             "opacity_unit_distance": window}
     for o in BY_NAME.values():
         if o.lo is None or o.hi_open:
             continue
