@@ -378,7 +378,7 @@ def test_slicer_vp_steps_and_gradient_opacity(tmp_path):
 def test_slicer_vp_json_unit_distance(tmp_path):
     """Slicer 5's JSON volume property (``.vp.json``): its scalarOpacityUnitDistance (2.5 here) is in voxels,
     as Slicer's GPU ray caster reads it: 1.25 mm on a scan of 0.5 mm smallest spacing; a point with a
-    midpoint other than 0.5 is refused, naming it."""
+    sharpness other than 0 (a curved segment) is refused, naming it."""
     import json
 
     from rcq.errors import OptionError
@@ -400,9 +400,9 @@ def test_slicer_vp_json_unit_distance(tmp_path):
     assert p.unit_distance((0.5, 0.7, 1.2)) == 1.25 and p.shading["shininess"] == 20.0
     tf, _ = presets.resolve(p, np.zeros(1))
     assert np.allclose(tf.points[:, 4], [0.0, 0.4])
-    obj["volumeProperties"][0]["components"][0]["scalarOpacity"]["points"][1]["midpoint"] = 0.3
+    obj["volumeProperties"][0]["components"][0]["scalarOpacity"]["points"][1]["sharpness"] = 0.5
     (tmp_path / "v.vp.json").write_text(json.dumps(obj), encoding="utf-8")
-    with pytest.raises(OptionError, match="scalar opacity point 2 .* midpoint 0.3"):
+    with pytest.raises(OptionError, match="scalar opacity point 2 .* sharpness 0.5"):
         presets.load(str(tmp_path / "v.vp.json"))
 
 
@@ -431,7 +431,7 @@ def test_paraview_preset_file(tmp_path):
     ({"ColorSpace": "Diverging"}, "interpolates its colours in 'Diverging'; rcq interpolates in RGB"),
     ({"IndexedColors": [1, 0, 0]}, "is categorical (IndexedColors"),
     ({"Points": None}, "has colours only ('RGBPoints', no 'Points')"),
-    ({"Points": [-1000, 0, 0.3, 0, 1500, 1, 0.5, 0]}, "opacity point 1 (x = -1000) has midpoint 0.3"),
+    ({"Points": [-1000, 0, 0.5, 0.4, 1500, 1, 0.5, 0]}, "opacity point 1 (x = -1000) has midpoint 0.5 and sharpness"),
     ("two", "a ParaView preset file with 2 presets ('bone-ish', 'other')"),
 ])
 def test_paraview_presets_rcq_cannot_render_as_meant_are_refused(tmp_path, change, said):
@@ -658,3 +658,20 @@ def test_damaged_vti_attributes_are_one_line(tmp_path):
     (tmp_path / "d.vti").write_text(ASCII_VTI.replace('Origin="1 2 3"', 'Origin="1 HDj 3"'), encoding="utf-8")
     with pytest.raises(SceneError, match="could not be read .* the file is damaged"):
         read_scan(str(tmp_path / "d.vti"))
+
+
+def test_vtk_midpoints_become_knees(tmp_path):
+    """VTK's midpoint on a segment of sharpness 0 (ParaView's and Slicer's opacity editors set it by dragging):
+    the halfway value at that fraction of the segment. ParaView Points (-1000, 0, mid 0.3), (300, 0.2, mid
+    0.8), (1500, 0.8): VTK 9.7.2's vtkPiecewiseFunction.GetValue at -700, 200 and 1200 gives 0.051282,
+    0.189011 and 0.55; rcq's TF gives the same (before this fix: refused, 'has midpoint 0.3')."""
+    import json
+
+    from rcq.scan import presets
+
+    pv = {**PV_PRESET, "Points": [-1000, 0, 0.3, 0, 300, 0.2, 0.8, 0, 1500, 0.8, 0.5, 0]}
+    (tmp_path / "pv.json").write_text(json.dumps([pv]), encoding="utf-8")
+    tf, _ = presets.resolve(presets.load(str(tmp_path / "pv.json")), np.zeros(1))
+    xs = np.linspace(-1100, 1600, 28)
+    _, a = tf.eval_ref(xs[[3, 13, 24]])
+    assert np.allclose(a, [0.051282, 0.189011, 0.55], atol=1e-6), a

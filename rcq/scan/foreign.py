@@ -22,7 +22,8 @@
   **ParaView's XML colour maps** (``<ColorMap name space>`` of ``<Point x o r g b/>``). A file of several
   takes ``FILE#NAME``.
 
-What rcq cannot render as the file means is refused, naming it: a midpoint other than 0.5 or a
+A midpoint other than 0.5 on a segment of sharpness 0 (VTK's knee: the halfway value at that fraction of the
+segment) becomes a point there. What rcq cannot render as the file means is refused, naming it: a
 sharpness other than 0 (VTK's curved segments), a ParaView colour space other than RGB (rcq interpolates
 colours in RGB), a categorical (``IndexedColors``) preset, a preset without an opacity curve, and a file
 with several presets. A gradient opacity that is not constant is left out with a warning (rcq's TF is
@@ -122,18 +123,39 @@ def read_vp(path: str) -> dict:
                    "(VTK's default unit distance 1, in voxel coordinates; a .vp does not store it)")
 
 
+def _check_shape(i: int, x, mid, sharp, where: str, what: str) -> None:
+    if sharp != 0.0 or not 0.0 < mid < 1.0:
+        raise OptionError(f"{where}: {what} point {i + 1} (x = {x}) has midpoint {mid} and sharpness {sharp}; rcq's "
+                          "TF is linear between points: a sharpness other than 0 (VTK's curved segments) it cannot "
+                          "follow: set the sharpness to 0 in Slicer's or ParaView's editor, or add points where the "
+                          "curve bends")
+
+
+def _with_midpoints(rows: np.ndarray, mids) -> np.ndarray:
+    """VTK's midpoints of sharpness-0 segments as points: the segment from point i reaches the halfway value at
+    the fraction ``mids[i]`` of its length, linearly on either side (vtkPiecewiseFunction: "the normalized
+    distance between control points at which the curve reaches the median Y value"), so a midpoint other than
+    0.5 is a knee there, exactly."""
+    out = [rows[0]]
+    for i in range(len(rows) - 1):
+        m = float(mids[i])
+        if m != 0.5:
+            out.append(np.concatenate([[rows[i, 0] + m * (rows[i + 1, 0] - rows[i, 0])],
+                                       0.5 * (rows[i, 1:] + rows[i + 1, 1:])]))
+        out.append(rows[i + 1])
+    return np.array(out)
+
+
 def _linear_points(points, where: str, what: str, width: int, value) -> np.ndarray:
-    rows = []
+    rows, mids = [], []
     for i, p in enumerate(points):
         mid, sharp = p.get("midpoint", 0.5), p.get("sharpness", 0.0)
-        if mid != 0.5 or sharp != 0.0:
-            raise OptionError(f"{where}: {what} point {i + 1} (x = {p.get('x')}) has midpoint {mid} and sharpness "
-                              f"{sharp}; rcq's TF is linear between points (midpoint 0.5, sharpness 0): set them so "
-                              "in Slicer's or ParaView's editor, or add points where the curve bends")
+        _check_shape(i, p.get("x"), mid, sharp, where, what)
         rows.append([float(p.get("x", 0.0)), *value(p)])
+        mids.append(mid)
     if not rows:
         raise OptionError(f"{where}: its {what} has no points")
-    return _unique(np.array(rows, dtype=np.float64).reshape(-1, width))
+    return _unique(_with_midpoints(_unique(np.array(rows, dtype=np.float64).reshape(-1, width)), mids))
 
 
 def from_slicer_json(obj: dict, where: str) -> dict:
@@ -195,15 +217,11 @@ def from_paraview(obj, where: str) -> dict:
         raise OptionError(f"{where}: ParaView preset {name!r}: 'Points' must be x, opacity, midpoint, sharpness per "
                           f"point (got {op.size} numbers)")
     op = op.reshape(-1, 4)
-    bent = np.flatnonzero((op[:, 2] != 0.5) | (op[:, 3] != 0.0))
-    if bent.size:
-        i = int(bent[0])
-        raise OptionError(f"{where}: ParaView preset {name!r}: opacity point {i + 1} (x = {op[i, 0]:g}) has midpoint "
-                          f"{op[i, 2]:g} and sharpness {op[i, 3]:g}; rcq's TF is linear between points (midpoint 0.5, "
-                          "sharpness 0)")
+    for i, (x, _, mid, sharp) in enumerate(op):
+        _check_shape(i, f"{x:g}", mid, sharp, where, f"ParaView preset {name!r}: opacity")
     return {"name": name, "source": f"ParaView colour-map preset {name!r} ({os.path.basename(where)})",
             "units": "data", "tf": {"type": "color_opacity", "color": _unique(rgb.reshape(-1, 4)).tolist(),
-                                    "opacity": _unique(op[:, :2]).tolist()}}
+                                    "opacity": _unique(_with_midpoints(_unique(op[:, :2]), op[:, 2])).tolist()}}
 
 
 def _pick(found: list, name: str | None, where: str, what: str):
