@@ -266,7 +266,8 @@ def cmd_render(args) -> int:
                                 ("--fps", args.fps is not None))
                  if v]
     if scan_only:
-        raise OptionError(f"{', '.join(scan_only)} apply to a scan file (e.g. scan.nii.gz); for an XML "
+        verb = "applies" if len(scan_only) == 1 else "apply"
+        raise OptionError(f"{', '.join(scan_only)} {verb} to a scan file (e.g. scan.nii.gz); for an XML "
                           "scene edit it, fill its <default>s with -D or set raycast's options with --raycast "
                           "(e.g. --raycast samples_per_voxel=8)")
     ext = os.path.splitext(out)[1].lower()
@@ -318,8 +319,9 @@ def cmd_render(args) -> int:
 
 def _colour_and_opacity(scene, img):
     """The render's colour (Y made grey) and, found by the film's channel name, raycast's opacity AOV: what
-    ``--alpha`` writes. An ``rgba`` film's own alpha (Mitsuba's: 1 wherever a ray was traced) is not the
-    volume's opacity; without the AOV the colour alone goes on, and the writer says what is missing."""
+    ``--alpha`` writes. An ``rgba`` film's own alpha (Mitsuba's: 1 under a sky, else each sample's draw of
+    meeting the volume: noisy) is not the volume's opacity; without the AOV the colour alone goes on, and the
+    writer says what is missing."""
     import numpy
 
     from rcq.io import images as io
