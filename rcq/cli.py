@@ -494,7 +494,8 @@ def _add_scan_flags(p) -> None:
     g.add_argument("--preset", default="auto",
                    help="transfer-function preset: ct-bone, ct-soft-tissue, ct-lung, ct-angio (HU), mr-default, "
                         "mr-t2-brain, mr-t1-brain, mr-generic, auto (CT-like data: ct-bone, else mr-generic), "
-                        "or a preset or TF .json file (default auto)")
+                        "a preset or TF .json file, a 3D Slicer .vp, .vp.json, presets.xml or .mrml, or a "
+                        "ParaView preset .json or colour-map .xml (FILE#NAME: one of several) (default auto)")
     g.add_argument("--view", default=None, choices=list(VIEWS),
                    help="named view (default anterior); --azimuth and --elevation, where given, replace its angles")
     g.add_argument("--azimuth", type=float, default=None,
@@ -560,7 +561,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")
     r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes; a folder "
                                  "of that name is ./NAME), or a "
-                                 "scan: .nii, .nii.gz, .hdr/.img, .nrrd, .nhdr, .mha, .mhd, .npy, .vol, a DICOM "
+                                 "scan: .nii, .nii.gz, .hdr/.img, .nrrd, .nhdr, .mha, .mhd, .vti, .vtk, .npy, .vol, "
+                                 "a DICOM "
                                  ".dcm or folder, or raw voxels (with --shape and --dtype)")
     r.add_argument("-o", "--output", required=True,
                    help="output by extension: .exr (for an XML scene a .png is written beside it), .png, .jpg; "
@@ -582,7 +584,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_render)
 
     sc = sub.add_parser("scene", help="write the Mitsuba scene around a scan (XML, its data in data/ beside it)")
-    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .hdr/.img, .nrrd, .nhdr, .mha, .mhd, .npy, .vol, a DICOM "
+    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .hdr/.img, .nrrd, .nhdr, .mha, .mhd, .vti, .vtk, .npy, .vol, "
+                                 "a DICOM "
                                  ".dcm or folder, or raw voxels (--shape, --dtype)")
     sc.add_argument("-o", "--output", required=True, help="output .xml (the data goes to data/<name>.vol beside it)")
     sc.add_argument("--spp", type=_positive, default=None, help="samples per pixel written into the scene (default 1)")

@@ -89,15 +89,16 @@ OPTIONS: tuple[Option, ...] = (
            "file relative to the scene", affects=_TF),
     Option("tf_points", "string", None,
            "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing, colour and "
-           "opacity per voxel length in [0, 1] (a string in `mi.load_dict` too, which refuses a list or an "
-           "array: `\"; \".join(\" \".join(map(str, row)) for row in points)`)", affects=_TF),
+           "opacity per voxel length (or per `opacity_unit_distance`) in [0, 1] (a string in `mi.load_dict` "
+           "too, which refuses a list or an array: `\"; \".join(\" \".join(map(str, row)) for row in points)`)",
+           affects=_TF),
     Option("tf_lo", "float", None, "lower end of a `window` TF's window (at most `tf_hi`)", affects=_TF,
            traverse=True),
     Option("tf_hi", "float", None, "upper end of a `window` TF's window", affects=_TF, traverse=True),
     Option("tf_color", "rgb", (1.0, 1.0, 1.0), "colour inside a `window` TF's window, or of a `levoy` TF",
            lo=0.0, hi=1.0, affects=_TF, traverse=True),
-    Option("tf_alpha", "float", 1.0, "opacity per voxel length inside the window (`window`) or on the "
-           "iso-surface (`levoy`)", lo=0.0, hi=1.0, affects=_TF, traverse=True),
+    Option("tf_alpha", "float", 1.0, "opacity per voxel length (or per `opacity_unit_distance`) inside the "
+           "window (`window`) or on the iso-surface (`levoy`)", lo=0.0, hi=1.0, affects=_TF, traverse=True),
     Option("tf_outside_color", "rgb", (0.0, 0.0, 0.0), "colour outside a `window` TF's window (opacity 0 there)",
            lo=0.0, hi=1.0, affects=_TF, traverse=True),
     Option("tf_iso", "float", None, "iso-value of a `levoy` TF (2D: value and gradient magnitude, Levoy 1988)",
@@ -165,6 +166,11 @@ OPTIONS: tuple[Option, ...] = (
     Option("opacity_correction", "boolean", True,
            "false: every sample gets the opacity of a whole voxel length whatever the step (the error the "
            "report's section 3.3 corrects; for demonstrations)"),
+    Option("opacity_unit_distance", "float", 0.0,
+           "the distance, in world units, that a TF's opacities are given per (VTK's and Slicer's scalar "
+           "opacity unit distance): a sample of length l gets 1 - (1 - alpha)^(l/u); 0 = h, the voxel length "
+           "(the default: TF opacities per voxel length). TF modes with opacity correction only",
+           lo=1e-6, hi=1e6, zero="the voxel length h", affects=frozenset({"table", "skip"})),
     Option("volume_tf", "string", None,
            "several volumes: a JSON object from a volume's shape id to its own TF options (`tf` and `tf_*`, "
            "or a `.json` TF file name), replacing the integrator's TF for that volume; the others use the "
@@ -423,6 +429,10 @@ class RaycastOptions:
     def physical(self) -> bool:
         return self.tf is None
 
+    def opacity_unit(self, h: float) -> float:
+        """u: the length a TF's opacities are per (``opacity_unit_distance``; 0: ``h``, the grid's voxel length)."""
+        return self.opacity_unit_distance or h
+
     @property
     def needs_gradient(self) -> bool:
         return self.shading != "none" or bool(getattr(self.tf, "needs_gradient", False))
@@ -486,6 +496,13 @@ class RaycastOptions:
             if getattr(o.tf, "needs_gradient", False) or o.shading != "none":
                 raise OptionError("raycast: order='preintegrated' tabulates a 1D TF of the value only: it "
                                   "takes neither a 2D TF (levoy) nor shading")
+        if o.opacity_unit_distance > 0.0 and (o.tf is None or not o.opacity_correction):
+            raise OptionError("raycast: 'opacity_unit_distance' is the length a transfer function's opacities are "
+                              "given per; " + ("physical mode (tf='none') has extinction sigma_t per world unit "
+                                               "instead: set 'tf', or leave opacity_unit_distance at 0"
+                                               if o.tf is None else "opacity_correction=false gives every sample "
+                                               "its TF opacity whatever its length: leave one of them at its "
+                                               "default"))
         if o.error_target > 0.0:
             why = ("order='pre' (the bound needs the TF of the value)" if o.order == "pre" else
                    "order='preintegrated' (its table holds one step length)" if o.order == "preintegrated" else
