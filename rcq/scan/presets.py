@@ -18,8 +18,10 @@ source: CT bone, soft tissue, lung and angiography and MR default and T2
 brain are 3D Slicer's published presets (``presets.xml`` of its
 VolumeRendering module); ``mr-t1-brain`` and ``mr-generic`` are rcq's own,
 data-relative. ``auto`` picks ``ct-bone`` for data that looks like CT in
-Hounsfield units (a minimum from -3100 to -900, air or the scanner's
-padding, and a maximum up to 4000) and ``mr-generic`` otherwise.
+Hounsfield units (:func:`looks_like_ct`: a minimum from -3100 to -900, air
+or the scanner's padding, a padding further down such as -32768 passed
+over, and 99 % of the voxels up to 4000, metal allowed above) and
+``mr-generic`` otherwise.
 """
 
 from __future__ import annotations
@@ -91,8 +93,7 @@ def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
     if name_or_path == "auto":
         if data is None:
             raise OptionError("preset 'auto' picks a preset from the data; no data given")
-        lo, hi = float(np.min(data)), float(np.max(data))
-        name_or_path = "ct-bone" if -3100 <= lo <= -900 and hi <= 4000 else "mr-generic"
+        name_or_path = "ct-bone" if looks_like_ct(data) else "mr-generic"
     if name_or_path.endswith(".json") or os.sep in name_or_path:
         return from_json(read_json(name_or_path, "preset file"), where=name_or_path)
     if name_or_path not in names():
@@ -100,6 +101,25 @@ def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
     path = resources.files(__name__.rsplit(".", 1)[0]).joinpath("presets", f"{name_or_path}.json")
     text = path.read_text(encoding="utf-8")
     return from_json(json.loads(text), where=name_or_path)
+
+
+def looks_like_ct(data: np.ndarray) -> bool:
+    """Whether ``data`` looks like CT in Hounsfield units: air (a lowest value from -3100 to -900) and at most
+    1 % of the voxels above 4000. A lowest value below -1100 that many voxels hold is the scanner's padding
+    outside its circular field of view (-2000, -2048, -3024, -32768: DICOM's Pixel Padding Value), not air:
+    the lowest value above it counts instead. Metal (an implant, a filling: up to 30000 on an extended HU
+    scale) fills few voxels, so the 99th percentile, not the largest value, must stay within 4000."""
+    data = np.asarray(data)
+    step = 1
+    while data.size / step**3 > (1 << 22):  # a strided subset of at most about four million voxels
+        step += 1
+    sub = (data[::step, ::step, ::step] if data.ndim == 3 else data.ravel()[::step**3]).ravel()
+    lo = float(np.min(data))
+    if lo < -1100:
+        rest = sub[sub > lo]
+        if rest.size and np.count_nonzero(sub == lo) >= 0.001 * sub.size:  # a padding value, not noise
+            lo = float(rest.min())
+    return -3100 <= lo <= -900 and float(np.percentile(sub, 99)) <= 4000
 
 
 def _percentiles(data: np.ndarray, ps) -> np.ndarray:
