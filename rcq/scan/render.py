@@ -14,6 +14,7 @@ imageio-ffmpeg wheel).
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import math
 import os
@@ -74,10 +75,39 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
     return Prepared(scan, tf, settings, info, found)
 
 
-def write(prep: Prepared, xml_path: str) -> str:
-    """Write the scene (XML and data beside it); returns the XML's path."""
-    write_scene(prep.scan, xml_path, prep.tf, prep.settings, prep.comment())
+def centred(scan: Scan) -> Scan:
+    """``scan`` moved so that its box's centre is the origin (the same grid, spacing and direction): what an
+    image of it needs, its camera and light being placed relative to the box. Mitsuba places the grid, the
+    camera and the rays in float32, which at scanner coordinates far from the origin errs by a good part of a
+    voxel (2^-24 of 1e5 mm is 0.006 mm)."""
+    shifted = copy.copy(scan)  # the data shared, not checked again
+    shifted.origin = scan.origin - scan.centre
+    return shifted
+
+
+def far_from_origin(scan: Scan) -> bool:
+    """Whether float32 positions at the scan's box err by more than 1e-3 of its smallest voxel (a box about
+    12 m from the origin at 0.7 mm voxels), too far for Mitsuba to place the grid (rcq refuses it on loading)."""
+    return float(np.abs(scan.corners()).max()) * 2.0**-24 > 1e-3 * float(scan.spacing.min())
+
+
+def write(prep: Prepared, xml_path: str, warn=warnings.warn) -> str:
+    """Write the scene (XML and data beside it); returns the XML's path. A scan too far from the origin
+    (:func:`far_from_origin`) is written centred on it, with a warning and the offset in the XML's comment."""
+    comment = prep.comment()
+    if far_from_origin(prep.scan):
+        c = prep.scan.centre
+        warn(f"scan {prep.scan.source!r} lies {np.linalg.norm(c):.4g} mm from the origin, too far for Mitsuba's "
+             f"float32 placement: the scene places it centred on the origin (add {_vec3(c)} mm to its "
+             "coordinates for the scanner's)")
+        comment += f"\n     placed centred on the origin: the scanner's coordinates are these plus {_vec3(c)} mm"
+        prep = dataclasses.replace(prep, scan=centred(prep.scan))
+    write_scene(prep.scan, xml_path, prep.tf, prep.settings, comment)
     return xml_path
+
+
+def _vec3(v) -> str:
+    return "(" + ", ".join(f"{x:.6g}" for x in v) + ")"
 
 
 def _load(xml_path: str, raycast: dict | None = None):
@@ -97,6 +127,7 @@ def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
     from rcq.io.images import write_image
     from rcq.io.scene import render
 
+    prep = dataclasses.replace(prep, scan=centred(prep.scan))  # the image is the same wherever the scan lies
     with tempfile.TemporaryDirectory(prefix="rcq-scan-") as tmp:
         scene = _load(write(prep, os.path.join(tmp, "scene.xml")), raycast)
         img = render(scene, spp=prep.settings.spp)
@@ -178,7 +209,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     # The light stays put while the camera turns (moving it would trace a new kernel): from above, a
     # little in front, so that every side is lit alike.
     s = dataclasses.replace(prep.settings, light_direction=prep.settings.light_direction or (0.0, -0.3, -1.0))
-    prep = dataclasses.replace(prep, settings=s)
+    prep = dataclasses.replace(prep, settings=s, scan=centred(prep.scan))  # as render_scan
     angles = orbit_angles(n, s.azimuth)
     corners = prep.scan.corners()
     dist = max(distance(corners, az, s.elevation, s.fov) for az in angles)  # no zooming during the turn
