@@ -349,6 +349,8 @@ def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
     positions = _check_slice_spacing(folder, files)
     reader.SetFileNames(files)
     scan = _from_sitk(reader.Execute(), folder, "dicom")
+    if len(files) == 1 and scan.shape_xyz[2] == 1:
+        scan = _one_slice_thickness(scan, files[0])
     if positions is not None:
         # ITK stacks the slices along their normal, at the distance between their positions: a gantry tilt
         # (each slice moved within its plane, as tilted CT acquires them) is lost and the stack stretched.
@@ -362,6 +364,39 @@ def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
             scan = Scan(data=scan.data, spacing=spacing, origin=LPS_TO_RAS @ positions[0], direction=direction,
                         source=scan.source, format=scan.format)
     return scan
+
+
+def _one_slice_thickness(scan: Scan, file: str) -> Scan:
+    """A series of one slice: ITK gives it 1 mm along the normal, whatever the slice's thickness. Its Slice
+    Thickness (0018,0050), else its Spacing Between Slices (0018,0088), where given; else 1 mm, said."""
+    import warnings
+
+    import SimpleITK as sitk
+
+    r = sitk.ImageFileReader()
+    r.SetFileName(file)
+    found = None
+    try:
+        r.ReadImageInformation()
+        for tag in ("0018|0050", "0018|0088"):
+            if r.HasMetaDataKey(tag):
+                try:
+                    value = float(r.GetMetaData(tag).strip())
+                except ValueError:
+                    continue
+                if np.isfinite(value) and value > 0:
+                    found = value
+                    break
+    except RuntimeError:
+        pass
+    if found is None:
+        warnings.warn(f"DICOM series {scan.source!r} is one slice without a Slice Thickness or Spacing Between "
+                      "Slices: rendered 1 mm thick", stacklevel=4)
+        return scan
+    spacing = scan.spacing.copy()
+    spacing[2] = found
+    return Scan(data=scan.data, spacing=spacing, origin=scan.origin, direction=scan.direction, source=scan.source,
+                format=scan.format)
 
 
 def _series_label(files) -> str:
