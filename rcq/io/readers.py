@@ -174,6 +174,38 @@ def _nifti_affine(path: str):
     return affine
 
 
+def _warn_nifti_nonfinite(path: str) -> None:
+    """Say how many NaN and Inf voxels a float NIfTI file holds: ITK's NIfTI reader makes them 0 before rcq
+    sees them (a statistical map's NaN outside the brain; an Inf is an overflow), silently. Read by nibabel
+    in slabs of z, so that the check holds one slab at a time."""
+    import warnings
+
+    try:
+        import nibabel as nib
+
+        img = nib.load(path)
+        if img.get_data_dtype().kind not in "fc":
+            return
+        proxy, shape = img.dataobj, img.shape
+        nan = inf = 0
+        first = None
+        step = max(1, (1 << 24) // max(1, int(np.prod(shape[:2]))))
+        for z0 in range(0, shape[2] if len(shape) > 2 else 1, step):
+            slab = np.asarray(proxy[:, :, z0:z0 + step] if len(shape) > 2 else proxy)
+            isnan, isinf = np.isnan(slab), np.isinf(slab)
+            nan, inf = nan + int(isnan.sum()), inf + int(isinf.sum())
+            if first is None and (nan or inf):
+                at = np.argwhere(isnan | isinf)[0]
+                first = (int(at[0]), int(at[1]), int(at[2]) + z0) if len(at) >= 3 else tuple(map(int, at))
+    except Exception:  # noqa: BLE001 (ITK read it; nibabel could not: nothing more to say)
+        return
+    if nan or inf:
+        what = " and ".join(f"{n} {name}" for n, name in ((nan, "NaN"), (inf, "Inf")) if n)
+        warnings.warn(f"scan {path!r} holds {what} voxels (first at voxel x,y,z={first}): read as 0, as ITK's "
+                      "NIfTI reader makes them (to render them otherwise, replace them first, e.g. "
+                      "numpy.nan_to_num)", stacklevel=3)
+
+
 def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
     """``scan`` placed by a NIfTI ``affine`` (RAS mm, voxel index -> position) instead of ITK's geometry."""
     m = affine[:3, :3]
@@ -206,6 +238,7 @@ def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
     if arr.ndim != 3:
         raise SceneError(f"scan {path!r} is {arr.ndim}D; rcq renders 3D volumes")
     if arr.dtype.kind == "f":
+        _warn_nifti_nonfinite(path)
         arr = np.where(np.isfinite(arr), arr, 0).astype(arr.dtype)
     affine = _nifti_affine(path)
     if affine is None:
@@ -602,6 +635,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             affine = _nifti_affine(path)
             if affine is not None:
                 scan = _with_affine(scan, affine)
+            _warn_nifti_nonfinite(path)
     elif low.endswith(".npy"):
         with open(path, "rb") as fh:
             if fh.read(6) != b"\x93NUMPY":  # else NumPy reads any other bytes as a pickle and says to allow it
