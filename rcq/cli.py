@@ -167,6 +167,8 @@ def _scan_options(args) -> dict:
         reader["byte_order"] = args.byte_order
     if args.offset:
         reader["offset"] = args.offset
+    if args.volume is not None:
+        reader["volume"] = args.volume
     kw = {"preset": args.preset, "view": args.view, "azimuth": args.azimuth, "elevation": args.elevation,
           "reader": reader, "warn": _warn, "background": _numbers("--background", args.background, (1, 3))}
     if args.res is not None:
@@ -263,7 +265,7 @@ def cmd_render(args) -> int:
                                 ("--samples-per-voxel", args.samples_per_voxel is not None),
                                 ("--background", args.background != "0"), ("--dtype", args.dtype),
                                 ("--byte-order", args.byte_order), ("--offset", args.offset),
-                                ("--fps", args.fps is not None))
+                                ("--fps", args.fps is not None), ("--volume", args.volume is not None))
                  if v]
     if scan_only:
         raise OptionError(f"{', '.join(scan_only)} apply to a scan file (e.g. scan.nii.gz); for an XML "
@@ -506,6 +508,8 @@ def _add_scan_flags(p) -> None:
     g.add_argument("--dtype", default=None, help="raw: NumPy dtype of a voxel (uint8, int16, float32, ...)")
     g.add_argument("--byte-order", default=None, choices=("little", "big"), help="raw: byte order (default little)")
     g.add_argument("--offset", type=int, default=0, help="raw: header bytes to skip (default 0)")
+    g.add_argument("--volume", type=int, default=None, metavar="K",
+                   help="4D NIfTI, NRRD or MetaImage (a time series): render volume K, from 0")
 
 
 def _positive(text: str) -> int:

@@ -127,7 +127,25 @@ class Scan:
         return float(np.min(self.data)), float(np.max(self.data))
 
 
-def _from_sitk(img, source: str, fmt: str) -> Scan:
+def _volume_index(source: str, count: int, volume, shape, fmt: str = "nii") -> int:
+    """The volume of a 4D scan (``count`` volumes of ``shape``) that ``volume`` picks: refused where none is
+    given (of several) or it is out of range."""
+    if volume is None:
+        if count == 1:
+            return 0
+        how = "nibabel's img.slicer[..., 0]" if fmt.startswith(("nii", "hdr")) else \
+            f"SimpleITK: sitk.WriteImage(sitk.ReadImage(path)[:, :, :, 0], 'one.{fmt}')"
+        raise SceneError(f"scan {source!r} is 4D ({count} volumes of {tuple(shape)}: a time series, or the "
+                         f"directions of a diffusion scan); rcq renders one 3D volume: pick one with --volume K, "
+                         f"K from 0 to {count - 1} (Python: read_scan(path, volume=K)), or extract one (e.g. "
+                         f"{how})")
+    if not isinstance(volume, (int, np.integer)) or isinstance(volume, bool) or not 0 <= volume < count:
+        raise SceneError(f"scan {source!r}: 'volume' must be a whole number from 0 to {count - 1} (its {count} "
+                         f"volumes; got {volume!r})")
+    return int(volume)
+
+
+def _from_sitk(img, source: str, fmt: str, volume=None) -> Scan:
     import SimpleITK as sitk
 
     if img.GetNumberOfComponentsPerPixel() != 1:
@@ -135,12 +153,10 @@ def _from_sitk(img, source: str, fmt: str) -> Scan:
                          "rcq renders scalar volumes (convert colour or vector data to one channel first)")
     if img.GetDimension() == 4:
         size = img.GetSize()
-        if size[3] != 1:
-            how = "nibabel's img.slicer[..., 0]" if fmt.startswith(("nii", "hdr")) else \
-                f"SimpleITK: sitk.WriteImage(sitk.ReadImage(path)[:, :, :, 0], 'one.{fmt}')"
-            raise SceneError(f"scan {source!r} is 4D ({size[3]} volumes of {size[:3]}); rcq renders one "
-                             f"3D volume: extract one (e.g. {how})")
-        img = img[:, :, :, 0]
+        img = img[:, :, :, _volume_index(source, size[3], volume, size[:3], fmt)]
+    elif volume is not None:
+        raise SceneError(f"scan {source!r} is {img.GetDimension()}D, one volume: 'volume' (--volume) picks one "
+                         "volume of a 4D scan; leave it out")
     if img.GetDimension() != 3:
         what = "a single 2D image: give the 3D file or series it comes from (for a DICOM slice, its folder)" \
             if img.GetDimension() == 2 else "rcq renders 3D volumes"
@@ -219,7 +235,7 @@ def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
                 source=scan.source, format=scan.format)
 
 
-def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
+def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
     """A NIfTI file whose affine is not a rotation times voxel sizes (sheared: a CT's gantry tilt, an affine
     registration written into the header), which ITK refuses; read by nibabel, placed by its affine (rcq's
     grids take any affine ``to_world``). NaN and Inf become 0, as ITK's NIfTI reader makes them."""
@@ -230,11 +246,11 @@ def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
         arr = np.asanyarray(img.dataobj)
     except Exception:  # noqa: BLE001
         raise SceneError(f"scan {path!r} could not be read: {itk_message}") from None
-    if arr.ndim == 4 and arr.shape[3] != 1:
-        raise SceneError(f"scan {path!r} is 4D ({arr.shape[3]} volumes of {arr.shape[:3]}); rcq renders one "
-                         "3D volume: extract one (e.g. nibabel's img.slicer[..., 0])")
     if arr.ndim == 4:
-        arr = arr[..., 0]
+        arr = arr[..., _volume_index(path, arr.shape[3], volume, arr.shape[:3])]
+    elif volume is not None:
+        raise SceneError(f"scan {path!r} is {arr.ndim}D: 'volume' (--volume) picks one volume of a 4D scan; "
+                         "leave it out")
     if arr.ndim != 3:
         raise SceneError(f"scan {path!r} is {arr.ndim}D; rcq renders 3D volumes")
     if arr.dtype.kind == "f":
@@ -582,7 +598,7 @@ def is_scan(path: str) -> bool:
 
 
 def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: str | None = None,
-              offset: int = 0) -> Scan:
+              offset: int = 0, volume: int | None = None) -> Scan:
     """Read a scan (see the module docstring for the formats and the frame).
 
     Args:
@@ -593,6 +609,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         shape, dtype, byte_order, offset: raw files only: (X, Y, Z), a NumPy
             dtype name, ``little`` or ``big`` (default: the dtype's own, as in
             ``>i2``, else little), bytes to skip.
+        volume: which volume (0 to N-1) of a 4D NIfTI, NRRD or MetaImage
+            file (a time series) to read; required where it holds several.
     """
     if not os.path.exists(path):
         raise SceneError(f"scan {path!r} does not exist")
@@ -607,6 +625,9 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         if raw_only:
             raise SceneError(f"scan {path!r} carries its own voxel layout; {', '.join(map(repr, raw_only))} "
                              "describe raw files")
+    if volume is not None and (os.path.isdir(path) or not low.endswith(SITK_EXTENSIONS)):
+        raise SceneError(f"scan {path!r}: 'volume' (--volume) picks one volume of a 4D NIfTI, NRRD or MetaImage "
+                         "file; leave it out")
     if os.path.isdir(path):
         scan = _read_dicom_series(path)
     elif low.endswith(DICOM_EXTENSIONS):
@@ -620,7 +641,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         except RuntimeError as exc:
             said = str(exc).strip().splitlines()[-1]
             if low.endswith(NIFTI_EXTENSIONS) and "orthonormal" in said:  # a sheared affine
-                scan = _read_nifti_sheared(path, said)
+                scan = _read_nifti_sheared(path, said, volume)
                 if spacing is not None:
                     raise SceneError(f"scan {path!r} carries its own voxel spacing; 'spacing' is for .npy, .vol "
                                      "and raw files") from None
@@ -628,7 +649,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             raise SceneError(_unreadable(path, said)) from None
         if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
             _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
-        scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS if low.endswith(e)).lstrip("."))
+        scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS if low.endswith(e)).lstrip("."), volume)
         if low.endswith(NIFTI_EXTENSIONS):
             # ITK takes the qform where the sform's code is not 'scanner' (aligned, Talairach, MNI) and both
             # are set; nibabel, FSL and SPM take the sform: the affine the README and the Scan promise
