@@ -509,7 +509,8 @@ def _add_scan_flags(p) -> None:
     g.add_argument("--byte-order", default=None, choices=("little", "big"), help="raw: byte order (default little)")
     g.add_argument("--offset", type=int, default=0, help="raw: header bytes to skip (default 0)")
     g.add_argument("--volume", type=int, default=None, metavar="K",
-                   help="4D NIfTI, NRRD or MetaImage (a time series): render volume K, from 0")
+                   help="a 4D NIfTI, NRRD, MetaImage or DICOM series (a time series, phases): render volume K, "
+                        "from 0")
 
 
 def _positive(text: str) -> int:

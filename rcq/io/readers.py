@@ -365,7 +365,7 @@ def _unreadable(path: str, said: str) -> str:
             f"(ITK: {said})")
 
 
-def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
+def _read_dicom_series(folder: str, member: str | None = None, volume: int | None = None) -> Scan:
     """The DICOM series in ``folder``: the one holding the file ``member`` where given (a slice the user
     named), else the one with most slices."""
     import SimpleITK as sitk
@@ -395,6 +395,7 @@ def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
         warnings.warn(f"DICOM folder {folder!r} holds {len(series)} series ({listed}); read the first, with the most "
                       "slices: to read another, give one of its files (rcq render FOLDER/FILE.dcm)", stacklevel=3)
     files = reader.GetGDCMSeriesFileNames(folder, series[0])
+    files = _one_volume(folder, files, member, volume)
     positions = _check_slice_spacing(folder, files)
     reader.SetFileNames(files)
     scan = _from_sitk(reader.Execute(), folder, "dicom")
@@ -413,6 +414,74 @@ def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
             scan = Scan(data=scan.data, spacing=spacing, origin=LPS_TO_RAS @ positions[0], direction=direction,
                         source=scan.source, format=scan.format)
     return scan
+
+
+#: what tells the volumes of a 4D DICOM series apart (their slices share positions), in the order tried
+_TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trigger Time"),
+              ("0008|0032", "Acquisition Time"), ("0020|0012", "Acquisition Number"),
+              ("0020|0013", "Instance Number"))
+
+
+def _one_volume(folder: str, files, member: str | None, volume: int | None):
+    """The files of one volume of a 4D series (a cardiac CT's phases, a perfusion or DCE time series: every
+    slice position held by the same number of files, one per volume), in GDCM's order: volume ``volume``,
+    else the one holding ``member``; a 4D series without either is refused with the count. ITK would stack
+    all the files as one volume (the steps between them are not even: refused as a slice missing). The
+    volumes are told apart by the first of :data:`_TIME_TAGS` that every file has; ``files`` unchanged for
+    a 3D series (``volume`` then refused)."""
+    import SimpleITK as sitk
+
+    def _4d_only():
+        if volume is not None:
+            raise SceneError(f"DICOM series in {folder!r} is one volume: 'volume' (--volume) picks one volume of "
+                             "a 4D series (or file); leave it out")
+        return files
+
+    if len(files) < 2:
+        return _4d_only()
+    info, normal = [], None
+    for f in files:
+        r = sitk.ImageFileReader()
+        r.SetFileName(f)
+        try:
+            r.ReadImageInformation()
+            pos = [float(v) for v in r.GetMetaData("0020|0032").split("\\")]
+            if normal is None:
+                o = [float(v) for v in r.GetMetaData("0020|0037").split("\\")]
+                normal = np.cross(o[:3], o[3:6])
+        except (RuntimeError, ValueError):
+            return _4d_only()  # no position tags: ITK's reading stands
+        tags = {t: r.GetMetaData(t).strip() for t, _ in _TIME_TAGS if r.HasMetaDataKey(t)}
+        info.append((f, round(float(np.dot(pos, normal)), 3), tags))
+    where = {}
+    for f, d, tags in info:
+        where.setdefault(d, []).append((f, tags))
+    counts = {len(v) for v in where.values()}
+    n = counts.pop() if len(counts) == 1 else 1
+    if n == 1 or len(where) < 2:
+        return _4d_only()  # 3D, or positions repeated unevenly: _check_slice_spacing says which
+    tag = next((t for t, _ in _TIME_TAGS if all(t in tags and tags[t] for _, _, tags in info)
+                and all(len({tags[t] for _, tags in v}) == n for v in where.values())), None)
+
+    def key(item):
+        value = item[1].get(tag, "") if tag else ""
+        try:
+            return (0, float(value), "")
+        except ValueError:
+            return (1, 0.0, value)
+
+    stacks = {d: sorted(v, key=key) for d, v in where.items()}
+    order = {f: k for k, f in enumerate(files)}
+    volumes = [sorted((stacks[d][k][0] for d in stacks), key=order.get) for k in range(n)]
+    by = dict(_TIME_TAGS).get(tag, "file name")
+    if volume is None and member is not None:
+        mine = os.path.realpath(member)
+        volume = next(k for k, v in enumerate(volumes) if mine in map(os.path.realpath, v))
+    if volume is None:
+        raise SceneError(f"DICOM series in {folder!r} is 4D: {n} volumes of {len(where)} slices each at the same "
+                         f"positions (phases or time points, told apart by their {by}); rcq renders one 3D volume: "
+                         f"pick one with --volume K, K from 0 to {n - 1} in {by} order, or give one of its files")
+    return volumes[_volume_index(folder, n, volume, (len(where),))]
 
 
 def _one_slice_thickness(scan: Scan, file: str) -> Scan:
@@ -625,13 +694,13 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         if raw_only:
             raise SceneError(f"scan {path!r} carries its own voxel layout; {', '.join(map(repr, raw_only))} "
                              "describe raw files")
-    if volume is not None and (os.path.isdir(path) or not low.endswith(SITK_EXTENSIONS)):
+    if volume is not None and not (os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + DICOM_EXTENSIONS)):
         raise SceneError(f"scan {path!r}: 'volume' (--volume) picks one volume of a 4D NIfTI, NRRD or MetaImage "
-                         "file; leave it out")
+                         "file or DICOM series; leave it out")
     if os.path.isdir(path):
-        scan = _read_dicom_series(path)
+        scan = _read_dicom_series(path, volume=volume)
     elif low.endswith(DICOM_EXTENSIONS):
-        scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path)
+        scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path, volume=volume)
     elif low.endswith(SITK_EXTENSIONS):
         import SimpleITK as sitk
 
