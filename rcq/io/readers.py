@@ -395,8 +395,9 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
         warnings.warn(f"DICOM folder {folder!r} holds {len(series)} series ({listed}); read the first, with the most "
                       "slices: to read another, give one of its files (rcq render FOLDER/FILE.dcm)", stacklevel=3)
     files = reader.GetGDCMSeriesFileNames(folder, series[0])
-    files = _one_volume(folder, files, member, volume)
-    positions = _check_slice_spacing(folder, files)
+    headers = _slice_headers(files) if len(files) >= 2 else None
+    files = _one_volume(folder, files, member, volume, headers)
+    positions = _check_slice_spacing(folder, files, headers)
     reader.SetFileNames(files)
     scan = _from_sitk(reader.Execute(), folder, "dicom")
     if len(files) == 1 and scan.shape_xyz[2] == 1:
@@ -416,43 +417,52 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
     return scan
 
 
-#: what tells the volumes of a 4D DICOM series apart (their slices share positions), in the order tried
-_TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trigger Time"),
-              ("0008|0032", "Acquisition Time"), ("0020|0012", "Acquisition Number"),
-              ("0020|0013", "Instance Number"))
-
-
-def _one_volume(folder: str, files, member: str | None, volume: int | None):
-    """The files of one volume of a 4D series (a cardiac CT's phases, a perfusion or DCE time series: every
-    slice position held by the same number of files, one per volume), in GDCM's order: volume ``volume``,
-    else the one holding ``member``; a 4D series without either is refused with the count. ITK would stack
-    all the files as one volume (the steps between them are not even: refused as a slice missing). The
-    volumes are told apart by the first of :data:`_TIME_TAGS` that every file has; ``files`` unchanged for
-    a 3D series (``volume`` then refused)."""
+def _slice_headers(files) -> dict | None:
+    """Each file's Image Position (Patient) (LPS mm), the first file's Image Orientation (Patient) and the
+    :data:`_TIME_TAGS` each has, by file name; None where these tags are missing (ITK's reading then stands)."""
     import SimpleITK as sitk
 
-    def _4d_only():
-        if volume is not None:
-            raise SceneError(f"DICOM series in {folder!r} is one volume: 'volume' (--volume) picks one volume of "
-                             "a 4D series (or file); leave it out")
-        return files
-
-    if len(files) < 2:
-        return _4d_only()
-    info, normal = [], None
+    out = {}
     for f in files:
         r = sitk.ImageFileReader()
         r.SetFileName(f)
         try:
             r.ReadImageInformation()
             pos = [float(v) for v in r.GetMetaData("0020|0032").split("\\")]
-            if normal is None:
-                o = [float(v) for v in r.GetMetaData("0020|0037").split("\\")]
-                normal = np.cross(o[:3], o[3:6])
+            if not out:  # the slices' normal: the first file's
+                orient = [float(v) for v in r.GetMetaData("0020|0037").split("\\")]
         except (RuntimeError, ValueError):
-            return _4d_only()  # no position tags: ITK's reading stands
-        tags = {t: r.GetMetaData(t).strip() for t, _ in _TIME_TAGS if r.HasMetaDataKey(t)}
-        info.append((f, round(float(np.dot(pos, normal)), 3), tags))
+            return None
+        if len(pos) != 3 or len(orient) != 6:
+            return None
+        out[f] = (pos, orient, {t: r.GetMetaData(t).strip() for t, _ in _TIME_TAGS if r.HasMetaDataKey(t)})
+    return out
+
+
+#: what tells the volumes of a 4D DICOM series apart (their slices share positions), in the order tried
+_TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trigger Time"),
+              ("0008|0032", "Acquisition Time"), ("0020|0012", "Acquisition Number"),
+              ("0020|0013", "Instance Number"))
+
+
+def _one_volume(folder: str, files, member: str | None, volume: int | None, headers: dict | None):
+    """The files of one volume of a 4D series (a cardiac CT's phases, a perfusion or DCE time series: every
+    slice position held by the same number of files, one per volume), in GDCM's order: volume ``volume``,
+    else the one holding ``member``; a 4D series without either is refused with the count. ITK would stack
+    all the files as one volume (the steps between them are not even: refused as a slice missing). The
+    volumes are told apart by the first of :data:`_TIME_TAGS` that every file has; ``files`` unchanged for
+    a 3D series (``volume`` then refused)."""
+    def _4d_only():
+        if volume is not None:
+            raise SceneError(f"DICOM series in {folder!r} is one volume: 'volume' (--volume) picks one volume of "
+                             "a 4D series (or file); leave it out")
+        return files
+
+    if len(files) < 2 or headers is None:
+        return _4d_only()  # no position tags: ITK's reading stands
+    o = headers[files[0]][1]
+    normal = np.cross(o[:3], o[3:6])
+    info = [(f, round(float(np.dot(headers[f][0], normal)), 3), headers[f][2]) for f in files]
     where = {}
     for f, d, tags in info:
         where.setdefault(d, []).append((f, tags))
@@ -531,29 +541,18 @@ def _series_label(files) -> str:
     return f"{desc or 'no description'}: {len(files)} slices, e.g. {os.path.basename(files[0])}"
 
 
-def _check_slice_spacing(folder: str, files):
+def _check_slice_spacing(folder: str, files, headers: dict | None):
     """Refuse a series whose slices are not evenly spaced along their normal (a slice missing, or unreadable
     and left out by GDCM; two at one position): ITK would stack them evenly at the mean spacing, every slice
     beyond the gap moved, with a warning of its own in its own format. Returns the slices' positions (LPS mm,
-    the files' order), None where fewer than 3 slices or the tags are missing."""
-    import SimpleITK as sitk
-
-    if len(files) < 3:
+    the files' order), None where fewer than 3 slices or the tags are missing (``headers``:
+    :func:`_slice_headers` of the series)."""
+    if len(files) < 3 or headers is None:
         return None
-    positions, normal, where_at = [], None, []
-    for f in files:
-        r = sitk.ImageFileReader()
-        r.SetFileName(f)
-        try:
-            r.ReadImageInformation()
-            pos = [float(v) for v in r.GetMetaData("0020|0032").split("\\")]
-            if normal is None:
-                o = [float(v) for v in r.GetMetaData("0020|0037").split("\\")]
-                normal = np.cross(o[:3], o[3:6])
-        except (RuntimeError, ValueError):  # no position or orientation tags: ITK's reading stands
-            return None
-        where_at.append(pos)
-        positions.append(float(np.dot(pos, normal)))
+    o = headers[files[0]][1]
+    normal = np.cross(o[:3], o[3:6])
+    where_at = [headers[f][0] for f in files]
+    positions = [float(np.dot(pos, normal)) for pos in where_at]
     steps = np.abs(np.diff(positions))
     where = lambda i: (f"slices {i + 1} and {i + 2} in position order ({os.path.basename(files[i])} and "  # noqa: E731
                        f"{os.path.basename(files[i + 1])})")
