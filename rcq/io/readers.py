@@ -378,9 +378,11 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
     finally:
         sitk.ProcessObject.SetGlobalWarningDisplay(shown)
     if not series:
+        why = _undecodable(folder, member)
         if member is not None:
-            raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)")
-        raise SceneError(f"folder {folder!r} holds no DICOM series")
+            raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)"
+                             f"{why}")
+        raise SceneError(f"folder {folder!r} holds no DICOM series{why}")
     if member is not None:
         mine = os.path.realpath(member)
         series = [s for s in series if mine in map(os.path.realpath, reader.GetGDCMSeriesFileNames(folder, s))]
@@ -399,7 +401,13 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
     files = _one_volume(folder, files, member, volume, headers)
     positions = _check_slice_spacing(folder, files, headers)
     reader.SetFileNames(files)
-    scan = _from_sitk(reader.Execute(), folder, "dicom")
+    try:
+        img = reader.Execute()
+    except RuntimeError as exc:
+        said = " ".join(str(exc).split())
+        raise SceneError(f"DICOM series in {folder!r} could not be read by GDCM{_undecodable(folder, files[0])}"
+                         f" ({said[said.find('ITK ERROR'):] if 'ITK ERROR' in said else said})") from None
+    scan = _from_sitk(img, folder, "dicom")
     if len(files) == 1 and scan.shape_xyz[2] == 1:
         scan = _one_slice_thickness(scan, files[0])
     if positions is not None:
@@ -415,6 +423,60 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
             scan = Scan(data=scan.data, spacing=spacing, origin=LPS_TO_RAS @ positions[0], direction=direction,
                         source=scan.source, format=scan.format)
     return scan
+
+
+#: DICOM transfer syntaxes by UID: how the pixel data are encoded
+TRANSFER_SYNTAXES = {
+    "1.2.840.10008.1.2": "Implicit VR Little Endian", "1.2.840.10008.1.2.1": "Explicit VR Little Endian",
+    "1.2.840.10008.1.2.1.99": "Deflated Explicit VR Little Endian", "1.2.840.10008.1.2.2": "Explicit VR Big Endian",
+    "1.2.840.10008.1.2.4.50": "JPEG Baseline", "1.2.840.10008.1.2.4.51": "JPEG Extended",
+    "1.2.840.10008.1.2.4.57": "JPEG Lossless", "1.2.840.10008.1.2.4.70": "JPEG Lossless SV1",
+    "1.2.840.10008.1.2.4.80": "JPEG-LS Lossless", "1.2.840.10008.1.2.4.81": "JPEG-LS Near-Lossless",
+    "1.2.840.10008.1.2.4.90": "JPEG 2000 Lossless", "1.2.840.10008.1.2.4.91": "JPEG 2000",
+    "1.2.840.10008.1.2.4.92": "JPEG 2000 Part 2 Lossless", "1.2.840.10008.1.2.4.93": "JPEG 2000 Part 2",
+    "1.2.840.10008.1.2.4.94": "JPIP Referenced (the pixels on a server, not in the file)",
+    "1.2.840.10008.1.2.4.95": "JPIP Referenced Deflate (the pixels on a server, not in the file)",
+    "1.2.840.10008.1.2.4.100": "MPEG2", "1.2.840.10008.1.2.4.101": "MPEG2 High Level",
+    "1.2.840.10008.1.2.4.102": "MPEG-4 AVC/H.264", "1.2.840.10008.1.2.4.103": "MPEG-4 AVC/H.264 BD",
+    "1.2.840.10008.1.2.4.107": "HEVC/H.265", "1.2.840.10008.1.2.4.108": "HEVC/H.265 Main 10",
+    "1.2.840.10008.1.2.4.110": "JPEG XL Lossless", "1.2.840.10008.1.2.4.111": "JPEG XL JPEG Recompression",
+    "1.2.840.10008.1.2.4.112": "JPEG XL", "1.2.840.10008.1.2.4.201": "HTJ2K Lossless",
+    "1.2.840.10008.1.2.4.202": "HTJ2K Lossless RPCL", "1.2.840.10008.1.2.4.203": "HTJ2K",
+    "1.2.840.10008.1.2.5": "RLE Lossless",
+}
+
+
+UNCOMPRESSED = ("1.2.840.10008.1.2", "1.2.840.10008.1.2.1", "1.2.840.10008.1.2.2")
+
+
+def transfer_syntax(path: str) -> str | None:
+    """The Transfer Syntax UID (0002,0010) of a DICOM Part 10 file, read from its bytes (the file meta group
+    is always explicit VR little endian), whether GDCM can decode the rest or not; None where there is none."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 14)
+    except OSError:
+        return None
+    if head[128:132] != b"DICM":
+        return None
+    at = head.find(b"\x02\x00\x10\x00UI", 132)
+    if at < 0 or at + 8 > len(head):
+        return None
+    n = int.from_bytes(head[at + 6:at + 8], "little")
+    return head[at + 8:at + 8 + n].rstrip(b"\x00 ").decode("ascii", "replace")
+
+
+def _undecodable(folder: str, file: str | None) -> str:
+    """``": its pixel data are ... (transfer syntax UID ...), which ..."``: why GDCM may not read a DICOM file
+    (``file``, else the first Part 10 file in ``folder``), and what to do; empty where nothing is known."""
+    candidates = [file] if file else sorted(os.path.join(folder, f) for f in os.listdir(folder))[:200]
+    uid = next((u for u in map(transfer_syntax, candidates) if u), None)
+    if uid is None or uid in UNCOMPRESSED:
+        return ""
+    name = TRANSFER_SYNTAXES.get(uid, "an unknown transfer syntax")
+    return (f": its pixel data are encoded as {name} (transfer syntax UID {uid}), which SimpleITK's DICOM reader "
+            "(GDCM) may not decode; convert the series to an uncompressed transfer syntax first (GDCM's gdcmconv "
+            "--raw IN OUT, or DCMTK's dcmdjpeg, dcmdjpls or dcmdrle), or export it from the PACS uncompressed")
 
 
 def _slice_headers(files) -> dict | None:
