@@ -70,6 +70,12 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
     """The scene's XML text; ``vol_file`` as it should appear (relative to the XML's folder)."""
     s = settings
     origin, target, up = camera(scan.corners(), s.azimuth, s.elevation, s.fov, s.distance)
+    # the clipping planes from the scan's size (Mitsuba's defaults, 0.01 and 1e4, clip away a box of nanometre
+    # voxels or one of metres, e.g. a micro-CT's micrometres read as mm): the camera's distance to the box's
+    # centre is at least 1.08 times the box's depth beyond it, so 1 % of it stays in front of the box and
+    # three times it behind; an orbit keeps its one distance
+    reach = float(np.linalg.norm(np.asarray(origin) - np.asarray(target)))
+    near, far = 0.01 * reach, 3.0 * reach + float(np.ptp(scan.corners(), axis=0).max())
     to_world = scan.to_world
     cube = to_world @ CUBE_TO_UNIT
     if np.linalg.det(cube[:3, :3]) < 0:
@@ -113,6 +119,8 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
     <!-- world units are millimetres, RAS+ (x right, y anterior, z superior) -->
     <sensor type="perspective" id="camera">
         <float name="fov" value="{s.fov:g}"/>
+        <float name="near_clip" value="{near:.9g}"/>
+        <float name="far_clip" value="{far:.9g}"/>
         <transform name="to_world">
             <lookat origin="{_vec(origin)}" target="{_vec(target)}" up="{_vec(up)}"/>
         </transform>
