@@ -353,6 +353,10 @@ def _unreadable(path: str, said: str) -> str:
 
         hint = not_xml_hint(path, misnamed=True)  # e.g. a .nii that is gzip-compressed (a .nii.gz renamed)
         return f"scan {path!r} could not be read{hint or ': ' + said}"
+    if "spacing" in said.lower():  # ITK's "Refusing to change spacing from [1, 1, 1] to [0.7, 0.7, 0]"
+        return (f"scan {path!r} could not be read: its header's voxel spacing is not positive (ITK: {said}); a "
+                "spacing of 0 (or a header field left empty) gives the voxels no size: correct the header's "
+                "spacing (NRRD: 'spacings' or 'space directions'; MetaImage: 'ElementSpacing')")
     size = reader.GetSize()
     need = _voxel_bytes(size, reader.GetNumberOfComponents(), reader.GetPixelID())
     layout = _data_layout(path)
