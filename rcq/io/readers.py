@@ -405,6 +405,8 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
     files = _one_volume(folder, files, member, volume, headers)
     positions = _check_slice_spacing(folder, files, headers)
     reader.SetFileNames(files)
+    if _rescales_differ(files, headers):
+        reader.SetOutputPixelType(sitk.sitkFloat32)  # each slice's own rescale, none truncated
     try:
         img = reader.Execute()
     except RuntimeError as exc:
@@ -501,7 +503,7 @@ def _slice_headers(files) -> dict | None:
             return None
         if len(pos) != 3 or len(orient) != 6:
             return None
-        out[f] = (pos, orient, {t: r.GetMetaData(t).strip() for t, _ in _TIME_TAGS if r.HasMetaDataKey(t)})
+        out[f] = (pos, orient, {t: r.GetMetaData(t).strip() for t in _HEADER_TAGS if r.HasMetaDataKey(t)})
     return out
 
 
@@ -509,6 +511,19 @@ def _slice_headers(files) -> dict | None:
 _TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trigger Time"),
               ("0008|0032", "Acquisition Time"), ("0020|0012", "Acquisition Number"),
               ("0020|0013", "Instance Number"))
+
+
+#: the tags :func:`_slice_headers` keeps: those of :data:`_TIME_TAGS`, Rescale Intercept and Rescale Slope
+_HEADER_TAGS = tuple(t for t, _ in _TIME_TAGS) + ("0028|1052", "0028|1053")
+
+
+def _rescales_differ(files, headers: dict | None) -> bool:
+    """Whether the slices' Rescale Slope or Intercept differ (a PET's per-slice scale): ITK's series reader
+    takes its pixel type from the first slice, so a first slice of slope 1 and intercept 0 (unsigned 16 bits)
+    truncates the others' fractional values (373.7 read as 373) and wraps their negative ones."""
+    if not headers:
+        return False
+    return len({(headers[f][2].get("0028|1052", ""), headers[f][2].get("0028|1053", "")) for f in files}) > 1
 
 
 def _one_volume(folder: str, files, member: str | None, volume: int | None, headers: dict | None):
