@@ -190,12 +190,15 @@ def _nifti_affine(path: str):
     return affine
 
 
-def _warn_nifti_nonfinite(path: str) -> None:
+def _warn_nifti_nonfinite(path: str, read_as: np.ndarray | None = None) -> None:
     """Say how many NaN and Inf voxels a float NIfTI file holds: ITK's NIfTI reader makes them 0 before rcq
     sees them (a statistical map's NaN outside the brain; an Inf is an overflow), silently. Read by nibabel
-    in slabs of z, so that the check holds one slab at a time."""
+    in slabs of z, so that the check holds one slab at a time; not at all where ``read_as`` (the voxels as
+    ITK read them) holds no 0, which each NaN or Inf would have become."""
     import warnings
 
+    if read_as is not None and read_as.dtype.kind == "f" and not np.any(read_as == 0):
+        return
     try:
         import nibabel as nib
 
@@ -805,7 +808,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             affine = _nifti_affine(path)
             if affine is not None:
                 scan = _with_affine(scan, affine)
-            _warn_nifti_nonfinite(path)
+            _warn_nifti_nonfinite(path, scan.data)
     elif low.endswith(".npy"):
         with open(path, "rb") as fh:
             if fh.read(6) != b"\x93NUMPY":  # else NumPy reads any other bytes as a pickle and says to allow it
