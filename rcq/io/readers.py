@@ -405,6 +405,7 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
                       "slices: to read another, give one of its files (rcq render FOLDER/FILE.dcm)", stacklevel=3)
     files = reader.GetGDCMSeriesFileNames(folder, series[0])
     headers = _slice_headers(files) if len(files) >= 2 else None
+    files = _one_orientation(folder, files, headers)
     files = _one_volume(folder, files, member, volume, headers)
     positions = _check_slice_spacing(folder, files, headers)
     reader.SetFileNames(files)
@@ -489,8 +490,9 @@ def _undecodable(folder: str, file: str | None) -> str:
 
 
 def _slice_headers(files) -> dict | None:
-    """Each file's Image Position (Patient) (LPS mm), the first file's Image Orientation (Patient) and the
-    :data:`_TIME_TAGS` each has, by file name; None where these tags are missing (ITK's reading then stands)."""
+    """Each file's Image Position and Orientation (Patient) (LPS mm; a file without an orientation takes the
+    first file's) and the :data:`_HEADER_TAGS` each has, by file name; None where the positions or the first
+    file's orientation are missing (ITK's reading then stands)."""
     import SimpleITK as sitk
 
     out = {}
@@ -500,12 +502,18 @@ def _slice_headers(files) -> dict | None:
         try:
             r.ReadImageInformation()
             pos = [float(v) for v in r.GetMetaData("0020|0032").split("\\")]
-            if not out:  # the slices' normal: the first file's
-                orient = [float(v) for v in r.GetMetaData("0020|0037").split("\\")]
         except (RuntimeError, ValueError):
             return None
-        if len(pos) != 3 or len(orient) != 6:
+        try:
+            orient = [float(v) for v in r.GetMetaData("0020|0037").split("\\")]
+        except (RuntimeError, ValueError):
+            orient = None
+        if not out and (orient is None or len(orient) != 6):  # the slices' normal: the first file's
             return None
+        if len(pos) != 3:
+            return None
+        if orient is None or len(orient) != 6:
+            orient = out[files[0]][1]
         out[f] = (pos, orient, {t: r.GetMetaData(t).strip() for t in _HEADER_TAGS if r.HasMetaDataKey(t)})
     return out
 
@@ -518,6 +526,34 @@ _TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trig
 
 #: the tags :func:`_slice_headers` keeps: those of :data:`_TIME_TAGS`, Rescale Intercept and Rescale Slope
 _HEADER_TAGS = tuple(t for t, _ in _TIME_TAGS) + ("0028|1052", "0028|1053")
+
+
+def _one_orientation(folder: str, files, headers: dict | None):
+    """The files of the series' main orientation: a localizer (scout) filed in the same series, across the
+    others, left out with a warning (ITK would stack it with them, and the spacing check call it a slice
+    missing). ``files`` unchanged where every file has one orientation."""
+    import warnings
+
+    if not headers:
+        return files
+    groups = []  # [representative orientation, its files]: within 1e-3 of it (rounding in the tags is not a turn)
+    for f in files:
+        o = np.asarray(headers[f][1], dtype=np.float64)
+        group = next((g for g in groups if np.abs(g[0] - o).max() <= 1e-3), None)
+        if group is None:
+            groups.append([o, [f]])
+        else:
+            group[1].append(f)
+    if len(groups) == 1:
+        return files
+    main, kept = max(groups, key=lambda g: len(g[1]))
+    if len(kept) < 2:
+        return files  # no orientation most slices share: ITK's reading and the checks stand
+    left = [os.path.basename(f) for f in files if f not in set(kept)]
+    warnings.warn(f"DICOM series in {folder!r}: {len(left)} of its {len(files)} slices lie across the others (a "
+                  f"localizer or scout: {', '.join(left[:3])}{', ...' if len(left) > 3 else ''}); read the "
+                  f"{len(kept)} of orientation {[round(float(v), 4) for v in main]}", stacklevel=4)
+    return kept
 
 
 def _rescales_differ(files, headers: dict | None) -> bool:
