@@ -48,6 +48,9 @@ from rcq.errors import SceneError
 
 #: ITK's physical space is LPS; RAS flips x and y.
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0])
+#: the largest voxel magnitude a scan may hold: half float32's largest, so that the difference of two voxels
+#: (a trilinear lerp, a central difference) stays finite
+BIGGEST = float(np.finfo(np.float32).max) / 2
 #: NIfTI files, and NIfTI-1 (or Analyze 7.5) pairs: a ``.hdr`` header with its voxels in the ``.img`` beside it
 NIFTI_EXTENSIONS = (".nii", ".nii.gz", ".hdr")
 SITK_EXTENSIONS = NIFTI_EXTENSIONS + (".nrrd", ".nhdr", ".mha", ".mhd")
@@ -90,7 +93,17 @@ class Scan:
             if bad.any():  # else the presets' percentiles become NaN and the error names the TF
                 idx = tuple(int(i) for i in np.argwhere(bad)[0][::-1])
                 raise SceneError(f"scan {self.source!r} holds {int(bad.sum())} NaN/Inf values (first at voxel "
-                                 f"x,y,z={idx}); clean the data before rendering (e.g. numpy.nan_to_num)")
+                                 f"x,y,z={idx}); clean the data before rendering (e.g. "
+                                 "numpy.nan_to_num(data, posinf=0, neginf=0))")
+            huge = np.abs(self.data) > BIGGEST
+            if huge.any():  # float32 (the grid's type) lerps between two voxels by their difference: overflow
+                idx = tuple(int(i) for i in np.argwhere(huge)[0][::-1])
+                ext = float(self.data[idx[::-1]])
+                raise SceneError(f"scan {self.source!r} holds {int(huge.sum())} voxels of magnitude above "
+                                 f"{BIGGEST:.3g} (e.g. {ext:.8g} at voxel x,y,z={idx}), beyond what float32 "
+                                 "interpolation takes (the difference of two voxels overflows): a 'no data' fill "
+                                 "value such as float32's -3.4e38? Replace them first (e.g. "
+                                 "numpy.where(numpy.abs(data) > 1e30, 0, data))")
 
     @property
     def shape_xyz(self) -> tuple[int, int, int]:
@@ -222,7 +235,7 @@ def _warn_nifti_nonfinite(path: str, read_as: np.ndarray | None = None) -> None:
         what = " and ".join(f"{n} {name}" for n, name in ((nan, "NaN"), (inf, "Inf")) if n)
         warnings.warn(f"scan {path!r} holds {what} voxels (first at voxel x,y,z={first}): read as 0, as ITK's "
                       "NIfTI reader makes them (to render them otherwise, replace them first, e.g. "
-                      "numpy.nan_to_num)", stacklevel=3)
+                      "numpy.nan_to_num(data, nan=0, posinf=VALUE, neginf=VALUE))", stacklevel=3)
 
 
 def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
