@@ -95,8 +95,9 @@ class Scan:
                 raise SceneError(f"scan {self.source!r} holds {int(bad.sum())} NaN/Inf values (first at voxel "
                                  f"x,y,z={idx}); clean the data before rendering (e.g. "
                                  "numpy.nan_to_num(data, posinf=0, neginf=0))")
-            huge = np.abs(self.data) > BIGGEST
-            if huge.any():  # float32 (the grid's type) lerps between two voxels by their difference: overflow
+            if float(np.max(self.data)) > BIGGEST or float(np.min(self.data)) < -BIGGEST:
+                # float32 (the grid's type) lerps between two voxels by their difference: overflow
+                huge = np.abs(self.data) > BIGGEST
                 idx = tuple(int(i) for i in np.argwhere(huge)[0][::-1])
                 ext = float(self.data[idx[::-1]])
                 raise SceneError(f"scan {self.source!r} holds {int(huge.sum())} voxels of magnitude above "
