@@ -403,7 +403,7 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
         if member is not None:
             raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)"
                              f"{why}")
-        raise SceneError(f"folder {folder!r} holds no DICOM series{why}")
+        raise SceneError(f"folder {folder!r} holds no DICOM series{why or _dicom_subfolders(folder)}")
     if member is not None:
         mine = os.path.realpath(member)
         series = [s for s in series if mine in map(os.path.realpath, reader.GetGDCMSeriesFileNames(folder, s))]
@@ -501,6 +501,36 @@ def _undecodable(folder: str, file: str | None) -> str:
     return (f": its pixel data are encoded as {name} (transfer syntax UID {uid}), which SimpleITK's DICOM reader "
             "(GDCM) may not decode; convert the series to an uncompressed transfer syntax first (GDCM's gdcmconv "
             "--raw IN OUT, or DCMTK's dcmdjpeg, dcmdjpls or dcmdrle), or export it from the PACS uncompressed")
+
+
+def _dicom_subfolders(folder: str, most: int = 5) -> str:
+    """``"; its subfolders hold DICOM files: A (120 files), B (3 files); give one of them"``: where a PACS or
+    CD export (DICOM/ST000000/SE000001/IM000000, files without an extension) keeps its series below the
+    folder given; empty where none is found (among the first 2000 folders)."""
+    found, seen = [], 0
+    for root, dirs, names in os.walk(folder):
+        dirs.sort()
+        seen += 1
+        if seen > 2000:
+            break
+        if root == folder:
+            continue
+        dicom = [n for n in names if _is_dicom_file(os.path.join(root, n))] if names else []
+        if dicom:
+            found.append(f"{root} ({len(dicom)} file{'s' * (len(dicom) != 1)})")
+    if not found:
+        return ""
+    listed = ", ".join(found[:most]) + (f" and {len(found) - most} more" if len(found) > most else "")
+    return f"; its subfolders hold DICOM files: {listed}; give one of them (a series' folder)"
+
+
+def _is_dicom_file(path: str) -> bool:
+    """Whether ``path`` is a DICOM Part 10 file ('DICM' after its 128-byte preamble)."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(132)[128:132] == b"DICM"
+    except OSError:
+        return False
 
 
 def _slice_headers(files) -> dict | None:
