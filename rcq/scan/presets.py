@@ -104,18 +104,19 @@ def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
 
 
 def looks_like_ct(data: np.ndarray) -> bool:
-    """Whether ``data`` looks like CT in Hounsfield units: air (a lowest value from -3100 to -900) and at most
-    1 % of the voxels above 4000. A lowest value below -1100 that many voxels hold is the scanner's padding
-    outside its circular field of view (-2000, -2048, -3024, -32768: DICOM's Pixel Padding Value), not air:
-    the lowest value above it counts instead. Metal (an implant, a filling: up to 30000 on an extended HU
-    scale) fills few voxels, so the 99th percentile, not the largest value, must stay within 4000."""
+    """Whether ``data`` looks like CT in Hounsfield units: air or the scanner's padding outside its circular
+    field of view (a lowest value from -3100 to -900: -1024, -2000, -2048, -3024) and at most 1 % of the
+    voxels above 4000. A lowest value below -3100 that many voxels hold is a padding further down (-32768:
+    DICOM's Pixel Padding Value): the lowest value above it counts instead. Metal (an implant, a filling: up
+    to 30000 on an extended HU scale) fills few voxels, so the 99th percentile, not the largest value, must
+    stay within 4000."""
     data = np.asarray(data)
     step = 1
     while data.size / step**3 > (1 << 22):  # a strided subset of at most about four million voxels
         step += 1
     sub = (data[::step, ::step, ::step] if data.ndim == 3 else data.ravel()[::step**3]).ravel()
     lo = float(np.min(data))
-    if lo < -1100:
+    if lo < -3100:
         rest = sub[sub > lo]
         if rest.size and np.count_nonzero(sub == lo) >= 0.001 * sub.size:  # a padding value, not noise
             lo = float(rest.min())
