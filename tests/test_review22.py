@@ -536,3 +536,32 @@ def test_a_pacs_export_folder_names_the_series_folders_below_it(tmp_path):
                                          r"\(4 files\), .*SE000002 \(4 files\); give one of them"):
         read_scan(top)
     assert main(["render", first, "-o", str(tmp_path / "ct.png"), "--res", "8"]) == 0
+
+
+def test_a_scan_too_big_for_the_memory_is_refused_by_name_before_writing(tmp_path, monkeypatch):
+    r"""A researcher renders a micro-CT larger than the machine's memory can render (here: the available
+    memory made 1 MB, for a 64 x 64 x 40 scan needing 2.6 MB): ``rcq render big.nii.gz -o b.png``. Before:
+    the scan was converted and written to a temporary float32 .vol first (for a 1024^2 x 1500 scan, 6 GiB
+    of disk and time), then refused naming that file, one the user never gave: 'volume file
+    '/tmp/rcq-scan-avemmfk9/data/scene.vol': a 64x64x40x1 grid needs about ...'. Now the render is refused
+    before anything is written, naming the scan, its size, the memory needed and available, and what to do
+    (crop or downsample, e.g. sitk.Shrink); ``rcq scene`` (no render) still writes it."""
+    import rcq.io.volfile as volfile
+    import rcq.scan.scene as scene_module
+    from rcq import scan as rs
+    from rcq.errors import SceneError
+
+    path = _nifti(tmp_path / "big.nii.gz", _ct())
+    prep = rs.prepare(path, res=16, warn=lambda line: None)
+    written = []
+    real = scene_module.write_vol
+    monkeypatch.setattr(scene_module, "write_vol", lambda p, d: (written.append(p), real(p, d)))
+    monkeypatch.setattr(volfile, "available_memory", lambda: 1_000_000)
+    with pytest.raises(SceneError, match=r"scan '.*big\.nii\.gz': rendering its 64x64x40 voxels needs about .* "
+                                         r"available: crop or downsample it first"):
+        rs.render_scan(prep)
+    with pytest.raises(SceneError, match=r"scan '.*big\.nii\.gz': rendering its 64x64x40 voxels"):
+        rs.render_orbit(prep, str(tmp_path / "t.gif"), 2)
+    assert written == []
+    rs.write(prep, str(tmp_path / "big.xml"))
+    assert len(written) == 1

@@ -91,6 +91,24 @@ def far_from_origin(scan: Scan) -> bool:
     return float(np.abs(scan.corners()).max()) * 2.0**-24 > 1e-3 * float(scan.spacing.min())
 
 
+def check_render_memory(scan: Scan) -> None:
+    """Refuse, naming the scan, a render whose grid the available memory cannot hold (Mitsuba's float32 grid
+    and rcq's copies, :data:`rcq.io.volfile.BYTES_PER_VOXEL`), before its data file is written: the check of
+    the data file on loading would say so only after writing it, naming a temporary file."""
+    from rcq.errors import SceneError
+    from rcq.io import volfile
+
+    x, y, z = scan.shape_xyz
+    need = x * y * z * volfile.BYTES_PER_VOXEL
+    avail = volfile.available_memory()
+    if avail is not None and need > avail:
+        raise SceneError(f"scan {scan.source!r}: rendering its {x}x{y}x{z} voxels needs about {need / 2**30:.1f} "
+                         f"GiB ({volfile.BYTES_PER_VOXEL} bytes per voxel: Mitsuba's float32 grid, rcq's copy and "
+                         f"lookup) but {avail / 2**30:.1f} GiB are available: crop or downsample it first (e.g. "
+                         "SimpleITK's sitk.Shrink(img, [2, 2, 2]): an eighth of the voxels), or render on a "
+                         "larger machine")
+
+
 def write(prep: Prepared, xml_path: str, warn=warnings.warn) -> str:
     """Write the scene (XML and data beside it); returns the XML's path. A scan too far from the origin
     (:func:`far_from_origin`) is written centred on it, with a warning and the offset in the XML's comment."""
@@ -127,6 +145,7 @@ def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
     from rcq.io.images import write_image
     from rcq.io.scene import render
 
+    check_render_memory(prep.scan)
     prep = dataclasses.replace(prep, scan=centred(prep.scan))  # the image is the same wherever the scan lies
     with tempfile.TemporaryDirectory(prefix="rcq-scan-") as tmp:
         scene = _load(write(prep, os.path.join(tmp, "scene.xml")), raycast)
@@ -206,6 +225,8 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
                           f"(got {out!r})")
     distribute.check_flags(workers, scheduler)
     serial = workers is None and not scheduler
+    if serial:  # (workers have memories of their own)
+        check_render_memory(prep.scan)
     # The light stays put while the camera turns (moving it would trace a new kernel): from above, a
     # little in front, so that every side is lit alike.
     s = dataclasses.replace(prep.settings, light_direction=prep.settings.light_direction or (0.0, -0.3, -1.0))
