@@ -565,3 +565,26 @@ def test_a_scan_too_big_for_the_memory_is_refused_by_name_before_writing(tmp_pat
     assert written == []
     rs.write(prep, str(tmp_path / "big.xml"))
     assert len(written) == 1
+
+
+def test_writing_a_scans_data_file_makes_no_copy_of_its_bytes(tmp_path):
+    r"""``rcq render`` and ``rcq scene`` write the scan as a float32 .vol. Before: ``write_vol`` converted
+    it to float32 and then made a second full copy (``tobytes``) to write: for a 512 x 512 x 300 int16 CT
+    the peak rose by 600 MB over the scan (300 MB float32 twice), 2.4 GB more for a 1024^2 x 600
+    micro-CT. Now the float32 array's own bytes are written: 300 MB (the conversion alone); for data
+    already float32, no copy at all (tracemalloc's peak while writing 16 MB of float32: under 1 MB,
+    before 16 MB). The file is the same."""
+    import tracemalloc
+
+    from rcq.io.volfile import HEADER, write_vol
+
+    a = np.random.default_rng(4).random((64, 256, 256)).astype(np.float32)  # 16 MiB
+    tracemalloc.start()
+    try:
+        write_vol(str(tmp_path / "a.vol"), a)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 0.1 * a.nbytes, peak
+    back = np.fromfile(tmp_path / "a.vol", dtype="<f4", offset=HEADER.size).reshape(a.shape)
+    assert np.array_equal(back, a)

@@ -35,7 +35,7 @@ def write_vol(path: str, data: np.ndarray) -> None:
     try:
         with open(tmp, "wb") as fh:
             fh.write(header)
-            fh.write(np.ascontiguousarray(arr).tobytes())
+            fh.write(memoryview(np.ascontiguousarray(arr)).cast("B"))  # the array's own bytes, not a copy
         os.replace(tmp, path)
     finally:  # a failed write (disk full) leaves no stray file beside the user's
         if os.path.exists(tmp):
