@@ -588,3 +588,29 @@ def test_writing_a_scans_data_file_makes_no_copy_of_its_bytes(tmp_path):
     assert peak < 0.1 * a.nbytes, peak
     back = np.fromfile(tmp_path / "a.vol", dtype="<f4", offset=HEADER.size).reshape(a.shape)
     assert np.array_equal(back, a)
+
+
+@pytest.mark.parametrize("ext", ["nii", "nii.gz"])
+def test_a_nifti2_file_is_read(tmp_path, ext):
+    r"""A researcher renders a NIfTI-2 file (what HCP's pipelines, AFNI and nibabel write for large or
+    64-bit headers): ``rcq render scan.nii -o s.png``. The module docstring promised NIfTI-1/2. Before:
+    'scan 'scan.nii' could not be read: sitk::ERROR: Unable to determine ImageIO reader for "scan.nii"'
+    (SimpleITK 2.5.8 reads NIfTI-1 only). Now nibabel reads it, placed by its affine (spacing 0.5, 0.6,
+    0.7 mm, origin (10, 20, 30) RAS), the voxels as written; a 4D one takes --volume as NIfTI-1 does."""
+    import nibabel as nib
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    a = np.random.default_rng(5).random((10, 12, 14)).astype(np.float32)
+    affine = np.diag([0.5, 0.6, 0.7, 1.0])
+    affine[:3, 3] = [10, 20, 30]
+    path = str(tmp_path / f"scan.{ext}")
+    nib.save(nib.Nifti2Image(a, affine), path)
+    scan = read_scan(path)
+    np.testing.assert_allclose(scan.affine, affine, atol=1e-6)
+    assert np.array_equal(scan.data, a.transpose(2, 1, 0))
+    nib.save(nib.Nifti2Image(np.stack([a, 2 * a, 3 * a], axis=3), affine), path)
+    with pytest.raises(SceneError, match=r"is 4D \(3 volumes .*--volume K, K from 0 to 2"):
+        read_scan(path)
+    np.testing.assert_allclose(read_scan(path, volume=2).data, 3 * a.transpose(2, 1, 0), rtol=1e-6)

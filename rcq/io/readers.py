@@ -10,7 +10,8 @@ anterior, +z superior), the frame of the NIfTI affine and of nibabel.
 Formats, by extension (a folder is a DICOM series):
 
 ==================== =========================================================
-``.nii``, ``.nii.gz`` NIfTI-1/2 (SimpleITK; placed by nibabel's affine: the sform)
+``.nii``, ``.nii.gz`` NIfTI-1 (SimpleITK; placed by nibabel's affine: the sform),
+                      NIfTI-2 and sheared affines (nibabel)
 ``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
@@ -250,6 +251,16 @@ def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
         return scan  # a degenerate affine: ITK's geometry stands (its own fallback)
     return Scan(data=scan.data, spacing=spacing, origin=affine[:3, 3], direction=m / spacing[None, :],
                 source=scan.source, format=scan.format)
+
+
+def _is_nifti2(path: str) -> bool:
+    """Whether ``path`` is a NIfTI-2 file (nibabel's reading of its header)."""
+    try:
+        import nibabel as nib
+
+        return isinstance(nib.load(path), nib.Nifti2Image)
+    except Exception:  # noqa: BLE001 (not one nibabel reads: ITK's message stands)
+        return False
 
 
 def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
@@ -872,7 +883,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             img = sitk.ReadImage(path)
         except RuntimeError as exc:
             said = str(exc).strip().splitlines()[-1]
-            if low.endswith(NIFTI_EXTENSIONS) and "orthonormal" in said:  # a sheared affine
+            if low.endswith(NIFTI_EXTENSIONS) and ("orthonormal" in said or _is_nifti2(path)):
+                # a sheared affine, or NIfTI-2 (which SimpleITK 2.5's NIfTI reader does not take): nibabel reads it
                 scan = _read_nifti_sheared(path, said, volume)
                 if spacing is not None:
                     raise SceneError(f"scan {path!r} carries its own voxel spacing; 'spacing' is for .npy, .vol "
