@@ -266,7 +266,8 @@ def _is_nifti2(path: str) -> bool:
 def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
     """A NIfTI file whose affine is not a rotation times voxel sizes (sheared: a CT's gantry tilt, an affine
     registration written into the header), which ITK refuses; read by nibabel, placed by its affine (rcq's
-    grids take any affine ``to_world``). NaN and Inf become 0, as ITK's NIfTI reader makes them."""
+    grids take any affine ``to_world``), and a NIfTI-2 file, which SimpleITK 2.5 does not read. NaN and Inf
+    become 0, as ITK's NIfTI reader makes them (said: :func:`_warn_nifti_nonfinite`)."""
     try:
         import nibabel as nib
 
