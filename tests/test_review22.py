@@ -614,3 +614,27 @@ def test_a_nifti2_file_is_read(tmp_path, ext):
     with pytest.raises(SceneError, match=r"is 4D \(3 volumes .*--volume K, K from 0 to 2"):
         read_scan(path)
     np.testing.assert_allclose(read_scan(path, volume=2).data, 3 * a.transpose(2, 1, 0), rtol=1e-6)
+
+
+def test_a_freesurfer_mgz_is_read_and_placed_by_its_affine(tmp_path, capsys):
+    r"""A neuroscientist renders FreeSurfer's output, ``rcq render subj/mri/T1.mgz -o t1.png``. Before: not a
+    scan extension, so it was read as an XML scene: 'scene file 'T1.mgz' is not valid XML ...; it is
+    gzip-compressed: name it by what it holds (e.g. scan.nii.gz) or decompress it' (renaming it .nii.gz
+    makes a broken NIfTI), and with --res 'apply to a scan file'. Now .mgz and .mgh are read by nibabel,
+    placed by their vox2ras affine (here a 1 mm LIA-like conformed affine, as FreeSurfer writes), 4D
+    frames with --volume; the render works."""
+    import nibabel as nib
+
+    from rcq.cli import main
+    from rcq.io.readers import read_scan
+
+    a = (np.random.default_rng(6).random((16, 18, 20)) * 100).astype(np.uint8)
+    affine = np.array([[-1.0, 0, 0, 8], [0, 0, 1, -10], [0, -1, 0, 9], [0, 0, 0, 1]])  # FreeSurfer's LIA
+    path = str(tmp_path / "T1.mgz")
+    nib.save(nib.MGHImage(a, affine), path)
+    scan = read_scan(path)
+    np.testing.assert_allclose(scan.affine, nib.load(path).affine, atol=1e-5)
+    assert np.array_equal(scan.data, a.transpose(2, 1, 0))
+    assert main(["render", path, "-o", str(tmp_path / "t1.png"), "--res", "16"]) == 0, capsys.readouterr().err
+    nib.save(nib.MGHImage(np.stack([a, a + 1], axis=3), affine), path)
+    assert read_scan(path, volume=1).data.min() == a.min() + 1

@@ -13,6 +13,7 @@ Formats, by extension (a folder is a DICOM series):
 ``.nii``, ``.nii.gz`` NIfTI-1 (SimpleITK; placed by nibabel's affine: the sform),
                       NIfTI-2 and sheared affines (nibabel)
 ``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI
+``.mgz``, ``.mgh``    FreeSurfer's MGH (nibabel; placed by its vox2ras affine)
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
 a folder              a DICOM series (SimpleITK's GDCM series reader, slices
@@ -58,7 +59,9 @@ SITK_EXTENSIONS = NIFTI_EXTENSIONS + (".nrrd", ".nhdr", ".mha", ".mhd")
 #: one slice of a DICOM series: its whole series is read (the folder's series that holds it)
 DICOM_EXTENSIONS = (".dcm", ".ima")
 RAW_EXTENSIONS = (".raw", ".img", ".bin", ".dat")
-SCAN_EXTENSIONS = SITK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol") + RAW_EXTENSIONS
+#: FreeSurfer's MGH format (``.mgz`` compressed): nibabel's reader, placed by its vox2ras affine
+MGH_EXTENSIONS = (".mgz", ".mgh")
+SCAN_EXTENSIONS = SITK_EXTENSIONS + DICOM_EXTENSIONS + MGH_EXTENSIONS + (".npy", ".vol") + RAW_EXTENSIONS
 
 
 @dataclass
@@ -292,7 +295,7 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
     if np.any(spacing <= 0) or abs(np.linalg.det(affine[:3, :3])) <= 1e-12 * float(np.prod(spacing)):
         raise SceneError(f"scan {path!r}: its affine is singular ({affine[:3, :3].tolist()}): its voxels have no "
                          "volume; fix the header's sform or qform")
-    fmt = next(e for e in NIFTI_EXTENSIONS if path.lower().endswith(e)).lstrip(".")
+    fmt = next(e for e in NIFTI_EXTENSIONS + MGH_EXTENSIONS if path.lower().endswith(e)).lstrip(".")
     return Scan(data=np.ascontiguousarray(arr.transpose(2, 1, 0)), spacing=spacing, origin=affine[:3, 3],
                 direction=affine[:3, :3] / spacing[None, :], source=path, format=fmt)
 
@@ -863,19 +866,22 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         header = next((h for h in (path[:-4] + ".hdr", path[:-4] + ".HDR") if os.path.isfile(h)), None)
         if header is not None:
             path, low = header, header.lower()
-    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol")):  # own layout
+    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + DICOM_EXTENSIONS + MGH_EXTENSIONS + (".npy", ".vol")):
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
                                    ("byte_order", byte_order is not None), ("offset", bool(offset))) if v]
         if raw_only:
             raise SceneError(f"scan {path!r} carries its own voxel layout; {', '.join(map(repr, raw_only))} "
                              "describe raw files")
-    if volume is not None and not (os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + DICOM_EXTENSIONS)):
+    if volume is not None and not (os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + DICOM_EXTENSIONS
+                                                                       + MGH_EXTENSIONS)):
         raise SceneError(f"scan {path!r}: 'volume' (--volume) picks one volume of a 4D NIfTI, NRRD or MetaImage "
                          "file or DICOM series; leave it out")
     if os.path.isdir(path):
         scan = _read_dicom_series(path, volume=volume)
     elif low.endswith(DICOM_EXTENSIONS):
         scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path, volume=volume)
+    elif low.endswith(MGH_EXTENSIONS):
+        scan = _read_nifti_sheared(path, "nibabel could not read it as MGH", volume)
     elif low.endswith(SITK_EXTENSIONS):
         import SimpleITK as sitk
 
