@@ -510,7 +510,7 @@ def _add_scan_flags(p) -> None:
     g.add_argument("--offset", type=int, default=0, help="raw: header bytes to skip (default 0)")
     g.add_argument("--volume", type=int, default=None, metavar="K",
                    help="a 4D NIfTI, NRRD, MetaImage or DICOM series (a time series, phases): render volume K, "
-                        "from 0")
+                        "from 0 (of a vector image: component K)")
 
 
 def _positive(text: str) -> int:

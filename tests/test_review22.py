@@ -638,3 +638,35 @@ def test_a_freesurfer_mgz_is_read_and_placed_by_its_affine(tmp_path, capsys):
     assert main(["render", path, "-o", str(tmp_path / "t1.png"), "--res", "16"]) == 0, capsys.readouterr().err
     nib.save(nib.MGHImage(np.stack([a, a + 1], axis=3), affine), path)
     assert read_scan(path, volume=1).data.min() == a.min() + 1
+
+
+@pytest.mark.parametrize("ext", ["nii.gz", "nrrd"])
+def test_one_component_of_a_vector_image_is_rendered_with_volume_k(tmp_path, ext):
+    r"""A researcher renders a vector image, a NIfTI of intent 'vector' with 3 components per voxel (a
+    displacement field, DTI's principal direction) or a vector NRRD: ``rcq render field.nii.gz -o f.png``.
+    Before: refused, 'has 3 components per voxel; rcq renders scalar volumes (convert colour or vector data
+    to one channel first)', with no way to pick one from the command. Now the refusal names --volume K (0
+    to 2), and ``--volume 1`` renders component 1 (values 2 here); K out of range is refused."""
+    import nibabel as nib
+    import SimpleITK as sitk
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    path = str(tmp_path / f"field.{ext}")
+    if ext == "nrrd":
+        sitk.WriteImage(sitk.Compose([sitk.GetImageFromArray(np.full((12, 11, 10), k + 1.0, np.float32))
+                                      for k in range(3)]), path)
+    else:
+        d = np.zeros((10, 11, 12, 1, 3), np.float32)
+        for k in range(3):
+            d[..., 0, k] = k + 1
+        img = nib.Nifti1Image(d, np.eye(4))
+        img.header.set_intent("vector")
+        nib.save(img, path)
+    with pytest.raises(SceneError, match=r"has 3 components per voxel .*pick one with --volume K, K from 0 to 2"):
+        read_scan(path)
+    scan = read_scan(path, volume=1)
+    assert scan.shape_xyz == (10, 11, 12) and scan.value_range() == (2.0, 2.0)
+    with pytest.raises(SceneError, match=r"'volume' must be a whole number from 0 to 2"):
+        read_scan(path, volume=3)

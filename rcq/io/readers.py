@@ -166,9 +166,15 @@ def _volume_index(source: str, count: int, volume, shape, fmt: str = "nii") -> i
 def _from_sitk(img, source: str, fmt: str, volume=None) -> Scan:
     import SimpleITK as sitk
 
-    if img.GetNumberOfComponentsPerPixel() != 1:
-        raise SceneError(f"scan {source!r} has {img.GetNumberOfComponentsPerPixel()} components per voxel; "
-                         "rcq renders scalar volumes (convert colour or vector data to one channel first)")
+    components = img.GetNumberOfComponentsPerPixel()
+    if components != 1:
+        if volume is None or img.GetDimension() == 4 or fmt == "dicom":
+            pick = "" if fmt == "dicom" or img.GetDimension() == 4 else \
+                f"pick one with --volume K, K from 0 to {components - 1} (Python: read_scan(path, volume=K)), or "
+            raise SceneError(f"scan {source!r} has {components} components per voxel (a vector or colour image); "
+                             f"rcq renders scalar volumes: {pick}convert it to one channel first")
+        img = sitk.VectorIndexSelectionCast(img, _volume_index(source, components, volume, img.GetSize(), fmt))
+        volume = None  # used: the component
     if img.GetDimension() == 4:
         size = img.GetSize()
         img = img[:, :, :, _volume_index(source, size[3], volume, size[:3], fmt)]
