@@ -670,3 +670,25 @@ def test_one_component_of_a_vector_image_is_rendered_with_volume_k(tmp_path, ext
     assert scan.shape_xyz == (10, 11, 12) and scan.value_range() == (2.0, 2.0)
     with pytest.raises(SceneError, match=r"'volume' must be a whole number from 0 to 2"):
         read_scan(path, volume=3)
+
+
+def test_a_dicom_file_without_extension_with_scan_flags_says_what_it_is(tmp_path, capsys):
+    r"""A clinician renders one file of a PACS export, which carries no extension (``IM0003``), with the
+    flags a scan takes: ``rcq render export/IM0003 -o ct.png --res 96``. Before: '--res apply to a scan
+    file (e.g. scan.nii.gz); for an XML scene edit it, fill its <default>s with -D ...': the file was
+    taken for an XML scene and the user told that their scan flags do not apply to it. Now: ''IM0003' is
+    not an XML scene; it is a DICOM file: name it .dcm, or give the folder that holds its series (--res
+    apply to scans)', what the same file without flags already said."""
+    import os
+
+    from rcq.cli import main
+
+    series = _series(tmp_path / "export")
+    first = sorted(os.listdir(series))[0]
+    bare = os.path.join(series, "IM0003")
+    os.rename(os.path.join(series, first), bare)
+    assert main(["render", bare, "-o", str(tmp_path / "ct.png"), "--res", "96"]) == 2
+    err = capsys.readouterr().err
+    assert "is not an XML scene; it is a DICOM file: name it .dcm, or give the folder that holds its series " \
+           "(--res apply to scans)" in err, err
+    assert main(["render", series, "-o", str(tmp_path / "ct.png"), "--res", "8"]) == 0  # its folder renders
