@@ -267,12 +267,14 @@ def cmd_render(args) -> int:
                                 ("--byte-order", args.byte_order), ("--offset", args.offset),
                                 ("--fps", args.fps is not None), ("--volume", args.volume is not None))
                  if v]
-    if scan_only:
+    if scan_only and os.path.isfile(args.scene):
+        # a scan under a name rcq does not read as one (a DICOM file without .dcm): say what it is
         from rcq.io.scene import not_xml_hint
 
-        hint = not_xml_hint(args.scene) if os.path.isfile(args.scene) else ""
-        if hint:  # a scan under a name rcq does not read as one (a DICOM file without .dcm): say what it is
-            raise OptionError(f"{args.scene!r} is not an XML scene{hint} ({', '.join(scan_only)} apply to scans)")
+        hint = not_xml_hint(args.scene)
+        if hint:
+            raise OptionError(f"{args.scene!r} is not an XML scene{hint} ({', '.join(scan_only)}: flags for scans)")
+    if scan_only:
         raise OptionError(f"{', '.join(scan_only)} apply to a scan file (e.g. scan.nii.gz); for an XML "
                           "scene edit it, fill its <default>s with -D or set raycast's options with --raycast "
                           "(e.g. --raycast samples_per_voxel=8)")

@@ -215,7 +215,7 @@ def test_one_volume_of_a_4d_scan_is_rendered_with_volume_k(tmp_path, capsys):
     assert main(["render", three, "-o", out, "--res", "8", "--volume", "0"]) == 2
     assert "is 3D, one volume: 'volume' (--volume) picks one volume of a 4D scan" in capsys.readouterr().err
     assert main(["render", "demo", "-o", out, "--volume", "0"]) == 2
-    assert "--volume apply to a scan file" in capsys.readouterr().err
+    assert "--volume appl" in capsys.readouterr().err  # "apply" ("applies" for one flag on main)
 
 
 def _phase_series(folder, phases=3, slices=6):
@@ -677,8 +677,8 @@ def test_a_dicom_file_without_extension_with_scan_flags_says_what_it_is(tmp_path
     flags a scan takes: ``rcq render export/IM0003 -o ct.png --res 96``. Before: '--res apply to a scan
     file (e.g. scan.nii.gz); for an XML scene edit it, fill its <default>s with -D ...': the file was
     taken for an XML scene and the user told that their scan flags do not apply to it. Now: ''IM0003' is
-    not an XML scene; it is a DICOM file: name it .dcm, or give the folder that holds its series (--res
-    apply to scans)', what the same file without flags already said."""
+    not an XML scene; it is a DICOM file: name it .dcm, or give the folder that holds its series (--res:
+    flags for scans)', what the same file without flags already said."""
     import os
 
     from rcq.cli import main
@@ -690,5 +690,5 @@ def test_a_dicom_file_without_extension_with_scan_flags_says_what_it_is(tmp_path
     assert main(["render", bare, "-o", str(tmp_path / "ct.png"), "--res", "96"]) == 2
     err = capsys.readouterr().err
     assert "is not an XML scene; it is a DICOM file: name it .dcm, or give the folder that holds its series " \
-           "(--res apply to scans)" in err, err
+           "(--res: flags for scans)" in err, err
     assert main(["render", series, "-o", str(tmp_path / "ct.png"), "--res", "8"]) == 0  # its folder renders
