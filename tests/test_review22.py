@@ -218,11 +218,11 @@ def test_one_volume_of_a_4d_scan_is_rendered_with_volume_k(tmp_path, capsys):
     assert "--volume appl" in capsys.readouterr().err  # "apply" ("applies" for one flag on main)
 
 
-def _phase_series(folder, phases=3, slices=6):
+def _phase_series(folder, phases=3, slices=6, told_by="0020|0100", instance=None):
     """A 4D CT series as cardiac CT and perfusion write it: one Series Instance UID, ``phases`` volumes of
-    ``slices`` slices at the same positions (2 mm apart), told apart by Temporal Position Identifier
-    (0020,0100); the files numbered in acquisition order (phase after phase). Voxel value 100 * phase +
-    slice."""
+    ``slices`` slices at the same positions (2 mm apart), told apart by ``told_by`` (Temporal Position
+    Identifier, 0020,0100, 1 to ``phases``); the files numbered in acquisition order (phase after phase)
+    unless ``instance(phase, slice)`` says otherwise. Voxel value 100 * phase + slice."""
     import locale
 
     import SimpleITK as sitk
@@ -240,8 +240,8 @@ def _phase_series(folder, phases=3, slices=6):
                 sl.SetSpacing((0.5, 0.5))
                 for tag, value in (("0008|0060", "CT"), ("0020|000d", uid + ".1"), ("0020|000e", uid + ".2"),
                                    ("0020|0037", "1\\0\\0\\0\\1\\0"), ("0020|0032", f"0\\0\\{2.0 * k}"),
-                                   ("0020|0013", str(n + 1)), ("0008|0018", f"{uid}.3.{n + 1}"),
-                                   ("0020|0100", str(ph + 1)), ("0018|0050", "2")):
+                                   ("0020|0013", str(instance(ph, k) if instance else n + 1)),
+                                   ("0008|0018", f"{uid}.3.{n + 1}"), (told_by, str(ph + 1)), ("0018|0050", "2")):
                     sl.SetMetaData(tag, value)
                 writer.SetFileName(str(folder / f"im{n:03d}.dcm"))
                 writer.Execute(sl)
@@ -692,3 +692,21 @@ def test_a_dicom_file_without_extension_with_scan_flags_says_what_it_is(tmp_path
     assert "is not an XML scene; it is a DICOM file: name it .dcm, or give the folder that holds its series " \
            "(--res: flags for scans)" in err, err
     assert main(["render", series, "-o", str(tmp_path / "ct.png"), "--res", "8"]) == 0  # its folder renders
+
+
+def test_the_echoes_of_a_multi_echo_series_are_told_apart_by_echo_number(tmp_path):
+    r"""A researcher exports a multi-echo MR series (2 echoes at each of 6 positions, Echo Numbers
+    (0018,0086) 1 and 2, no Temporal Position Identifier; this scanner numbered the second echo's images
+    first). ``rcq render mr/ --volume 0 -o e1.png``. Before: the volumes were told apart by Instance
+    Number, so volume 0 was the second echo (values 100 to 105) and the message said 'told apart by their
+    Instance Number'. Now Echo Numbers comes before Acquisition Time/Number and Instance Number: volume 0 is
+    echo 1 (values 0 to 5), and the refusal says 'told apart by their Echo Numbers'."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    folder = _phase_series(tmp_path / "mr", phases=2, told_by="0018|0086",
+                           instance=lambda echo, k: (1 - echo) * 6 + k + 1)
+    with pytest.raises(SceneError, match=r"is 4D: 2 volumes of 6 slices each .*told apart by their Echo Numbers"):
+        read_scan(folder)
+    assert read_scan(folder, volume=0).data[:, 0, 0].tolist() == list(range(6))
+    assert read_scan(folder, volume=1).data[:, 0, 0].tolist() == list(range(100, 106))

@@ -585,7 +585,7 @@ def _slice_headers(files) -> dict | None:
 
 #: what tells the volumes of a 4D DICOM series apart (their slices share positions), in the order tried
 _TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trigger Time"),
-              ("0008|0032", "Acquisition Time"), ("0020|0012", "Acquisition Number"),
+              ("0018|0086", "Echo Numbers"), ("0008|0032", "Acquisition Time"), ("0020|0012", "Acquisition Number"),
               ("0020|0013", "Instance Number"))
 
 
