@@ -167,6 +167,8 @@ def _scan_options(args) -> dict:
         reader["byte_order"] = args.byte_order
     if args.offset:
         reader["offset"] = args.offset
+    if args.volume is not None:
+        reader["volume"] = args.volume
     kw = {"preset": args.preset, "view": args.view, "azimuth": args.azimuth, "elevation": args.elevation,
           "reader": reader, "warn": _warn, "background": _numbers("--background", args.background, (1, 3))}
     if args.res is not None:
@@ -263,8 +265,15 @@ def cmd_render(args) -> int:
                                 ("--samples-per-voxel", args.samples_per_voxel is not None),
                                 ("--background", args.background != "0"), ("--dtype", args.dtype),
                                 ("--byte-order", args.byte_order), ("--offset", args.offset),
-                                ("--fps", args.fps is not None))
+                                ("--fps", args.fps is not None), ("--volume", args.volume is not None))
                  if v]
+    if scan_only and os.path.isfile(args.scene):
+        # a scan under a name rcq does not read as one (a DICOM file without .dcm): say what it is
+        from rcq.io.scene import not_xml_hint
+
+        hint = not_xml_hint(args.scene)
+        if hint:
+            raise OptionError(f"{args.scene!r} is not an XML scene{hint} ({', '.join(scan_only)}: flags for scans)")
     if scan_only:
         verb = "applies" if len(scan_only) == 1 else "apply"
         raise OptionError(f"{', '.join(scan_only)} {verb} to a scan file (e.g. scan.nii.gz); for an XML "
@@ -509,6 +518,9 @@ def _add_scan_flags(p) -> None:
     g.add_argument("--dtype", default=None, help="raw: NumPy dtype of a voxel (uint8, int16, float32, ...)")
     g.add_argument("--byte-order", default=None, choices=("little", "big"), help="raw: byte order (default little)")
     g.add_argument("--offset", type=int, default=0, help="raw: header bytes to skip (default 0)")
+    g.add_argument("--volume", type=int, default=None, metavar="K",
+                   help="a 4D NIfTI, NRRD, MetaImage or DICOM series (a time series, phases): render volume K, "
+                        "from 0 (of a vector image: component K)")
 
 
 def _positive(text: str) -> int:
@@ -561,8 +573,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")
     r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes; a folder "
                                  "of that name is ./NAME), or a "
-                                 "scan: .nii, .nii.gz, .hdr/.img, .nrrd, .nhdr, .mha, .mhd, .vti, .vtk, .npy, .vol, "
-                                 "a DICOM "
+                                 "scan: .nii, .nii.gz, .hdr/.img, .mgz, .nrrd, .nhdr, .mha, .mhd, .vti, .vtk, .npy, "
+                                 ".vol, a DICOM "
                                  ".dcm or folder, or raw voxels (with --shape and --dtype)")
     r.add_argument("-o", "--output", required=True,
                    help="output by extension: .exr (for an XML scene a .png is written beside it), .png, .jpg; "
@@ -584,9 +596,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_render)
 
     sc = sub.add_parser("scene", help="write the Mitsuba scene around a scan (XML, its data in data/ beside it)")
-    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .hdr/.img, .nrrd, .nhdr, .mha, .mhd, .vti, .vtk, .npy, .vol, "
-                                 "a DICOM "
-                                 ".dcm or folder, or raw voxels (--shape, --dtype)")
+    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .hdr/.img, .mgz, .nrrd, .nhdr, .mha, .mhd, .vti, .vtk, .npy, "
+                                 ".vol, a DICOM .dcm or folder, or raw voxels (--shape, --dtype)")
     sc.add_argument("-o", "--output", required=True, help="output .xml (the data goes to data/<name>.vol beside it)")
     sc.add_argument("--spp", type=_positive, default=None, help="samples per pixel written into the scene (default 1)")
     _add_scan_flags(sc)

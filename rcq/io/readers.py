@@ -10,8 +10,10 @@ anterior, +z superior), the frame of the NIfTI affine and of nibabel.
 Formats, by extension (a folder is a DICOM series):
 
 ==================== =========================================================
-``.nii``, ``.nii.gz`` NIfTI-1/2 (SimpleITK; placed by nibabel's affine: the sform)
+``.nii``, ``.nii.gz`` NIfTI-1 (SimpleITK; placed by nibabel's affine: the sform),
+                      NIfTI-2 and sheared affines (nibabel)
 ``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI
+``.mgz``, ``.mgh``    FreeSurfer's MGH (nibabel; placed by its vox2ras affine)
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
 ``.vti``              VTK XML image data (:mod:`rcq.io.vtkfile`; VTK's frame taken as LPS)
@@ -50,6 +52,9 @@ from rcq.errors import SceneError
 
 #: ITK's physical space is LPS; RAS flips x and y.
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0])
+#: the largest voxel magnitude a scan may hold: half float32's largest, so that the difference of two voxels
+#: (a trilinear lerp, a central difference) stays finite
+BIGGEST = float(np.finfo(np.float32).max) / 2
 #: NIfTI files, and NIfTI-1 (or Analyze 7.5) pairs: a ``.hdr`` header with its voxels in the ``.img`` beside it
 NIFTI_EXTENSIONS = (".nii", ".nii.gz", ".hdr")
 SITK_EXTENSIONS = NIFTI_EXTENSIONS + (".nrrd", ".nhdr", ".mha", ".mhd")
@@ -58,7 +63,10 @@ VTK_EXTENSIONS = (".vti", ".vtk")
 #: one slice of a DICOM series: its whole series is read (the folder's series that holds it)
 DICOM_EXTENSIONS = (".dcm", ".ima")
 RAW_EXTENSIONS = (".raw", ".img", ".bin", ".dat")
-SCAN_EXTENSIONS = SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol") + RAW_EXTENSIONS
+#: FreeSurfer's MGH format (``.mgz`` compressed): nibabel's reader, placed by its vox2ras affine
+MGH_EXTENSIONS = (".mgz", ".mgh")
+SCAN_EXTENSIONS = (SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + MGH_EXTENSIONS + (".npy", ".vol")
+                   + RAW_EXTENSIONS)
 
 
 @dataclass
@@ -94,7 +102,18 @@ class Scan:
             if bad.any():  # else the presets' percentiles become NaN and the error names the TF
                 idx = tuple(int(i) for i in np.argwhere(bad)[0][::-1])
                 raise SceneError(f"scan {self.source!r} holds {int(bad.sum())} NaN/Inf values (first at voxel "
-                                 f"x,y,z={idx}); clean the data before rendering (e.g. numpy.nan_to_num)")
+                                 f"x,y,z={idx}); clean the data before rendering (e.g. "
+                                 "numpy.nan_to_num(data, posinf=0, neginf=0))")
+            if float(np.max(self.data)) > BIGGEST or float(np.min(self.data)) < -BIGGEST:
+                # float32 (the grid's type) lerps between two voxels by their difference: overflow
+                huge = np.abs(self.data) > BIGGEST
+                idx = tuple(int(i) for i in np.argwhere(huge)[0][::-1])
+                ext = float(self.data[idx[::-1]])
+                raise SceneError(f"scan {self.source!r} holds {int(huge.sum())} voxels of magnitude above "
+                                 f"{BIGGEST:.3g} (e.g. {ext:.8g} at voxel x,y,z={idx}), beyond what float32 "
+                                 "interpolation takes (the difference of two voxels overflows): a 'no data' fill "
+                                 "value such as float32's -3.4e38? Replace them first (e.g. "
+                                 "numpy.where(numpy.abs(data) > 1e30, 0, data))")
 
     @property
     def shape_xyz(self) -> tuple[int, int, int]:
@@ -131,20 +150,42 @@ class Scan:
         return float(np.min(self.data)), float(np.max(self.data))
 
 
-def _from_sitk(img, source: str, fmt: str) -> Scan:
+def _volume_index(source: str, count: int, volume, shape, fmt: str = "nii") -> int:
+    """The volume of a 4D scan (``count`` volumes of ``shape``) that ``volume`` picks: refused where none is
+    given (of several) or it is out of range."""
+    if volume is None:
+        if count == 1:
+            return 0
+        how = "nibabel's img.slicer[..., 0]" if fmt.startswith(("nii", "hdr")) else \
+            f"SimpleITK: sitk.WriteImage(sitk.ReadImage(path)[:, :, :, 0], 'one.{fmt}')"
+        raise SceneError(f"scan {source!r} is 4D ({count} volumes of {tuple(shape)}: a time series, or the "
+                         f"directions of a diffusion scan); rcq renders one 3D volume: pick one with --volume K, "
+                         f"K from 0 to {count - 1} (Python: read_scan(path, volume=K)), or extract one (e.g. "
+                         f"{how})")
+    if not isinstance(volume, (int, np.integer)) or isinstance(volume, bool) or not 0 <= volume < count:
+        raise SceneError(f"scan {source!r}: 'volume' must be a whole number from 0 to {count - 1} (its {count} "
+                         f"volumes; got {volume!r})")
+    return int(volume)
+
+
+def _from_sitk(img, source: str, fmt: str, volume=None) -> Scan:
     import SimpleITK as sitk
 
-    if img.GetNumberOfComponentsPerPixel() != 1:
-        raise SceneError(f"scan {source!r} has {img.GetNumberOfComponentsPerPixel()} components per voxel; "
-                         "rcq renders scalar volumes (convert colour or vector data to one channel first)")
+    components = img.GetNumberOfComponentsPerPixel()
+    if components != 1:
+        if volume is None or img.GetDimension() == 4 or fmt == "dicom":
+            pick = "" if fmt == "dicom" or img.GetDimension() == 4 else \
+                f"pick one with --volume K, K from 0 to {components - 1} (Python: read_scan(path, volume=K)), or "
+            raise SceneError(f"scan {source!r} has {components} components per voxel (a vector or colour image); "
+                             f"rcq renders scalar volumes: {pick}convert it to one channel first")
+        img = sitk.VectorIndexSelectionCast(img, _volume_index(source, components, volume, img.GetSize(), fmt))
+        volume = None  # used: the component
     if img.GetDimension() == 4:
         size = img.GetSize()
-        if size[3] != 1:
-            how = "nibabel's img.slicer[..., 0]" if fmt.startswith(("nii", "hdr")) else \
-                f"SimpleITK: sitk.WriteImage(sitk.ReadImage(path)[:, :, :, 0], 'one.{fmt}')"
-            raise SceneError(f"scan {source!r} is 4D ({size[3]} volumes of {size[:3]}); rcq renders one "
-                             f"3D volume: extract one (e.g. {how})")
-        img = img[:, :, :, 0]
+        img = img[:, :, :, _volume_index(source, size[3], volume, size[:3], fmt)]
+    elif volume is not None:
+        raise SceneError(f"scan {source!r} is {img.GetDimension()}D, one volume: 'volume' (--volume) picks one "
+                         "volume of a 4D scan; leave it out")
     if img.GetDimension() != 3:
         what = "a single 2D image: give the 3D file or series it comes from (for a DICOM slice, its folder)" \
             if img.GetDimension() == 2 else "rcq renders 3D volumes"
@@ -178,6 +219,41 @@ def _nifti_affine(path: str):
     return affine
 
 
+def _warn_nifti_nonfinite(path: str, read_as: np.ndarray | None = None) -> None:
+    """Say how many NaN and Inf voxels a float NIfTI file holds: ITK's NIfTI reader makes them 0 before rcq
+    sees them (a statistical map's NaN outside the brain; an Inf is an overflow), silently. Read by nibabel
+    in slabs of z, so that the check holds one slab at a time; not at all where ``read_as`` (the voxels as
+    ITK read them) holds no 0, which each NaN or Inf would have become."""
+    import warnings
+
+    if read_as is not None and read_as.dtype.kind == "f" and not np.any(read_as == 0):
+        return
+    try:
+        import nibabel as nib
+
+        img = nib.load(path)
+        if img.get_data_dtype().kind not in "fc":
+            return
+        proxy, shape = img.dataobj, img.shape
+        nan = inf = 0
+        first = None
+        step = max(1, (1 << 24) // max(1, int(np.prod(shape[:2]))))
+        for z0 in range(0, shape[2] if len(shape) > 2 else 1, step):
+            slab = np.asarray(proxy[:, :, z0:z0 + step] if len(shape) > 2 else proxy)
+            isnan, isinf = np.isnan(slab), np.isinf(slab)
+            nan, inf = nan + int(isnan.sum()), inf + int(isinf.sum())
+            if first is None and (nan or inf):
+                at = np.argwhere(isnan | isinf)[0]
+                first = (int(at[0]), int(at[1]), int(at[2]) + z0) if len(at) >= 3 else tuple(map(int, at))
+    except Exception:  # noqa: BLE001 (ITK read it; nibabel could not: nothing more to say)
+        return
+    if nan or inf:
+        what = " and ".join(f"{n} {name}" for n, name in ((nan, "NaN"), (inf, "Inf")) if n)
+        warnings.warn(f"scan {path!r} holds {what} voxels (first at voxel x,y,z={first}): read as 0, as ITK's "
+                      "NIfTI reader makes them (to render them otherwise, replace them first, e.g. "
+                      "numpy.nan_to_num(data, nan=0, posinf=VALUE, neginf=VALUE))", stacklevel=3)
+
+
 def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
     """``scan`` placed by a NIfTI ``affine`` (RAS mm, voxel index -> position) instead of ITK's geometry."""
     m = affine[:3, :3]
@@ -191,10 +267,21 @@ def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
                 source=scan.source, format=scan.format)
 
 
-def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
+def _is_nifti2(path: str) -> bool:
+    """Whether ``path`` is a NIfTI-2 file (nibabel's reading of its header)."""
+    try:
+        import nibabel as nib
+
+        return isinstance(nib.load(path), nib.Nifti2Image)
+    except Exception:  # noqa: BLE001 (not one nibabel reads: ITK's message stands)
+        return False
+
+
+def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
     """A NIfTI file whose affine is not a rotation times voxel sizes (sheared: a CT's gantry tilt, an affine
     registration written into the header), which ITK refuses; read by nibabel, placed by its affine (rcq's
-    grids take any affine ``to_world``). NaN and Inf become 0, as ITK's NIfTI reader makes them."""
+    grids take any affine ``to_world``), and a NIfTI-2 file, which SimpleITK 2.5 does not read. NaN and Inf
+    become 0, as ITK's NIfTI reader makes them (said: :func:`_warn_nifti_nonfinite`)."""
     try:
         import nibabel as nib
 
@@ -202,14 +289,15 @@ def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
         arr = np.asanyarray(img.dataobj)
     except Exception:  # noqa: BLE001
         raise SceneError(f"scan {path!r} could not be read: {itk_message}") from None
-    if arr.ndim == 4 and arr.shape[3] != 1:
-        raise SceneError(f"scan {path!r} is 4D ({arr.shape[3]} volumes of {arr.shape[:3]}); rcq renders one "
-                         "3D volume: extract one (e.g. nibabel's img.slicer[..., 0])")
     if arr.ndim == 4:
-        arr = arr[..., 0]
+        arr = arr[..., _volume_index(path, arr.shape[3], volume, arr.shape[:3])]
+    elif volume is not None:
+        raise SceneError(f"scan {path!r} is {arr.ndim}D: 'volume' (--volume) picks one volume of a 4D scan; "
+                         "leave it out")
     if arr.ndim != 3:
         raise SceneError(f"scan {path!r} is {arr.ndim}D; rcq renders 3D volumes")
     if arr.dtype.kind == "f":
+        _warn_nifti_nonfinite(path)
         arr = np.where(np.isfinite(arr), arr, 0).astype(arr.dtype)
     affine = _nifti_affine(path)
     if affine is None:
@@ -218,7 +306,7 @@ def _read_nifti_sheared(path: str, itk_message: str) -> Scan:
     if np.any(spacing <= 0) or abs(np.linalg.det(affine[:3, :3])) <= 1e-12 * float(np.prod(spacing)):
         raise SceneError(f"scan {path!r}: its affine is singular ({affine[:3, :3].tolist()}): its voxels have no "
                          "volume; fix the header's sform or qform")
-    fmt = next(e for e in NIFTI_EXTENSIONS if path.lower().endswith(e)).lstrip(".")
+    fmt = next(e for e in NIFTI_EXTENSIONS + MGH_EXTENSIONS if path.lower().endswith(e)).lstrip(".")
     return Scan(data=np.ascontiguousarray(arr.transpose(2, 1, 0)), spacing=spacing, origin=affine[:3, 3],
                 direction=affine[:3, :3] / spacing[None, :], source=path, format=fmt)
 
@@ -308,6 +396,10 @@ def _unreadable(path: str, said: str) -> str:
 
         hint = not_xml_hint(path, misnamed=True)  # e.g. a .nii that is gzip-compressed (a .nii.gz renamed)
         return f"scan {path!r} could not be read{hint or ': ' + said}"
+    if "spacing" in said.lower():  # ITK's "Refusing to change spacing from [1, 1, 1] to [0.7, 0.7, 0]"
+        return (f"scan {path!r} could not be read: its header's voxel spacing is not positive (ITK: {said}); a "
+                "spacing of 0 (or a header field left empty) gives the voxels no size: correct the header's "
+                "spacing (NRRD: 'spacings' or 'space directions'; MetaImage: 'ElementSpacing')")
     size = reader.GetSize()
     need = _voxel_bytes(size, reader.GetNumberOfComponents(), reader.GetPixelID())
     layout = _data_layout(path)
@@ -320,7 +412,7 @@ def _unreadable(path: str, said: str) -> str:
             f"(ITK: {said})")
 
 
-def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
+def _read_dicom_series(folder: str, member: str | None = None, volume: int | None = None) -> Scan:
     """The DICOM series in ``folder``: the one holding the file ``member`` where given (a slice the user
     named), else the one with most slices."""
     import SimpleITK as sitk
@@ -333,9 +425,11 @@ def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
     finally:
         sitk.ProcessObject.SetGlobalWarningDisplay(shown)
     if not series:
+        why = _undecodable(folder, member)
         if member is not None:
-            raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)")
-        raise SceneError(f"folder {folder!r} holds no DICOM series")
+            raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)"
+                             f"{why}")
+        raise SceneError(f"folder {folder!r} holds no DICOM series{why or _dicom_subfolders(folder)}")
     if member is not None:
         mine = os.path.realpath(member)
         series = [s for s in series if mine in map(os.path.realpath, reader.GetGDCMSeriesFileNames(folder, s))]
@@ -350,9 +444,22 @@ def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
         warnings.warn(f"DICOM folder {folder!r} holds {len(series)} series ({listed}); read the first, with the most "
                       "slices: to read another, give one of its files (rcq render FOLDER/FILE.dcm)", stacklevel=3)
     files = reader.GetGDCMSeriesFileNames(folder, series[0])
-    positions = _check_slice_spacing(folder, files)
+    headers = _slice_headers(files) if len(files) >= 2 else None
+    files = _one_orientation(folder, files, headers)
+    files = _one_volume(folder, files, member, volume, headers)
+    positions = _check_slice_spacing(folder, files, headers)
     reader.SetFileNames(files)
-    scan = _from_sitk(reader.Execute(), folder, "dicom")
+    if _rescales_differ(files, headers):
+        reader.SetOutputPixelType(sitk.sitkFloat32)  # each slice's own rescale, none truncated
+    try:
+        img = reader.Execute()
+    except RuntimeError as exc:
+        said = " ".join(str(exc).split())
+        raise SceneError(f"DICOM series in {folder!r} could not be read by GDCM{_undecodable(folder, files[0])}"
+                         f" ({said[said.find('ITK ERROR'):] if 'ITK ERROR' in said else said})") from None
+    scan = _from_sitk(img, folder, "dicom")
+    if len(files) == 1 and scan.shape_xyz[2] == 1:
+        scan = _one_slice_thickness(scan, files[0])
     if positions is not None:
         # ITK stacks the slices along their normal, at the distance between their positions: a gantry tilt
         # (each slice moved within its plane, as tilted CT acquires them) is lost and the stack stretched.
@@ -366,6 +473,248 @@ def _read_dicom_series(folder: str, member: str | None = None) -> Scan:
             scan = Scan(data=scan.data, spacing=spacing, origin=LPS_TO_RAS @ positions[0], direction=direction,
                         source=scan.source, format=scan.format)
     return scan
+
+
+#: DICOM transfer syntaxes by UID: how the pixel data are encoded
+TRANSFER_SYNTAXES = {
+    "1.2.840.10008.1.2": "Implicit VR Little Endian", "1.2.840.10008.1.2.1": "Explicit VR Little Endian",
+    "1.2.840.10008.1.2.1.99": "Deflated Explicit VR Little Endian", "1.2.840.10008.1.2.2": "Explicit VR Big Endian",
+    "1.2.840.10008.1.2.4.50": "JPEG Baseline", "1.2.840.10008.1.2.4.51": "JPEG Extended",
+    "1.2.840.10008.1.2.4.57": "JPEG Lossless", "1.2.840.10008.1.2.4.70": "JPEG Lossless SV1",
+    "1.2.840.10008.1.2.4.80": "JPEG-LS Lossless", "1.2.840.10008.1.2.4.81": "JPEG-LS Near-Lossless",
+    "1.2.840.10008.1.2.4.90": "JPEG 2000 Lossless", "1.2.840.10008.1.2.4.91": "JPEG 2000",
+    "1.2.840.10008.1.2.4.92": "JPEG 2000 Part 2 Lossless", "1.2.840.10008.1.2.4.93": "JPEG 2000 Part 2",
+    "1.2.840.10008.1.2.4.94": "JPIP Referenced (the pixels on a server, not in the file)",
+    "1.2.840.10008.1.2.4.95": "JPIP Referenced Deflate (the pixels on a server, not in the file)",
+    "1.2.840.10008.1.2.4.100": "MPEG2", "1.2.840.10008.1.2.4.101": "MPEG2 High Level",
+    "1.2.840.10008.1.2.4.102": "MPEG-4 AVC/H.264", "1.2.840.10008.1.2.4.103": "MPEG-4 AVC/H.264 BD",
+    "1.2.840.10008.1.2.4.107": "HEVC/H.265", "1.2.840.10008.1.2.4.108": "HEVC/H.265 Main 10",
+    "1.2.840.10008.1.2.4.110": "JPEG XL Lossless", "1.2.840.10008.1.2.4.111": "JPEG XL JPEG Recompression",
+    "1.2.840.10008.1.2.4.112": "JPEG XL", "1.2.840.10008.1.2.4.201": "HTJ2K Lossless",
+    "1.2.840.10008.1.2.4.202": "HTJ2K Lossless RPCL", "1.2.840.10008.1.2.4.203": "HTJ2K",
+    "1.2.840.10008.1.2.5": "RLE Lossless",
+}
+
+
+UNCOMPRESSED = ("1.2.840.10008.1.2", "1.2.840.10008.1.2.1", "1.2.840.10008.1.2.2")
+
+
+def transfer_syntax(path: str) -> str | None:
+    """The Transfer Syntax UID (0002,0010) of a DICOM Part 10 file, read from its bytes (the file meta group
+    is always explicit VR little endian), whether GDCM can decode the rest or not; None where there is none."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 14)
+    except OSError:
+        return None
+    if head[128:132] != b"DICM":
+        return None
+    at = head.find(b"\x02\x00\x10\x00UI", 132)
+    if at < 0 or at + 8 > len(head):
+        return None
+    n = int.from_bytes(head[at + 6:at + 8], "little")
+    return head[at + 8:at + 8 + n].rstrip(b"\x00 ").decode("ascii", "replace")
+
+
+def _undecodable(folder: str, file: str | None) -> str:
+    """``": its pixel data are ... (transfer syntax UID ...), which ..."``: why GDCM may not read a DICOM file
+    (``file``, else the first Part 10 file in ``folder``), and what to do; empty where nothing is known."""
+    candidates = [file] if file else sorted(os.path.join(folder, f) for f in os.listdir(folder))[:200]
+    uid = next((u for u in map(transfer_syntax, candidates) if u), None)
+    if uid is None or uid in UNCOMPRESSED:
+        return ""
+    name = TRANSFER_SYNTAXES.get(uid, "an unknown transfer syntax")
+    return (f": its pixel data are encoded as {name} (transfer syntax UID {uid}), which SimpleITK's DICOM reader "
+            "(GDCM) may not decode; convert the series to an uncompressed transfer syntax first (GDCM's gdcmconv "
+            "--raw IN OUT, or DCMTK's dcmdjpeg, dcmdjpls or dcmdrle), or export it from the PACS uncompressed")
+
+
+def _dicom_subfolders(folder: str, most: int = 5) -> str:
+    """``"; its subfolders hold DICOM files: A (120 files), B (3 files); give one of them"``: where a PACS or
+    CD export (DICOM/ST000000/SE000001/IM000000, files without an extension) keeps its series below the
+    folder given; empty where none is found (among the first 2000 folders)."""
+    found, seen = [], 0
+    for root, dirs, names in os.walk(folder):
+        dirs.sort()
+        seen += 1
+        if seen > 2000:
+            break
+        if root == folder:
+            continue
+        dicom = [n for n in names if _is_dicom_file(os.path.join(root, n))] if names else []
+        if dicom:
+            found.append(f"{root} ({len(dicom)} file{'s' * (len(dicom) != 1)})")
+    if not found:
+        return ""
+    listed = ", ".join(found[:most]) + (f" and {len(found) - most} more" if len(found) > most else "")
+    return f"; its subfolders hold DICOM files: {listed}; give one of them (a series' folder)"
+
+
+def _is_dicom_file(path: str) -> bool:
+    """Whether ``path`` is a DICOM Part 10 file ('DICM' after its 128-byte preamble)."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(132)[128:132] == b"DICM"
+    except OSError:
+        return False
+
+
+def _slice_headers(files) -> dict | None:
+    """Each file's Image Position and Orientation (Patient) (LPS mm; a file without an orientation takes the
+    first file's) and the :data:`_HEADER_TAGS` each has, by file name; None where the positions or the first
+    file's orientation are missing (ITK's reading then stands)."""
+    import SimpleITK as sitk
+
+    out = {}
+    for f in files:
+        r = sitk.ImageFileReader()
+        r.SetFileName(f)
+        try:
+            r.ReadImageInformation()
+            pos = [float(v) for v in r.GetMetaData("0020|0032").split("\\")]
+        except (RuntimeError, ValueError):
+            return None
+        try:
+            orient = [float(v) for v in r.GetMetaData("0020|0037").split("\\")]
+        except (RuntimeError, ValueError):
+            orient = None
+        if not out and (orient is None or len(orient) != 6):  # the slices' normal: the first file's
+            return None
+        if len(pos) != 3:
+            return None
+        if orient is None or len(orient) != 6:
+            orient = out[files[0]][1]
+        out[f] = (pos, orient, {t: r.GetMetaData(t).strip() for t in _HEADER_TAGS if r.HasMetaDataKey(t)})
+    return out
+
+
+#: what tells the volumes of a 4D DICOM series apart (their slices share positions), in the order tried
+_TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trigger Time"),
+              ("0018|0086", "Echo Numbers"), ("0008|0032", "Acquisition Time"), ("0020|0012", "Acquisition Number"),
+              ("0020|0013", "Instance Number"))
+
+
+#: the tags :func:`_slice_headers` keeps: those of :data:`_TIME_TAGS`, Rescale Intercept and Rescale Slope
+_HEADER_TAGS = tuple(t for t, _ in _TIME_TAGS) + ("0028|1052", "0028|1053")
+
+
+def _one_orientation(folder: str, files, headers: dict | None):
+    """The files of the series' main orientation: a localizer (scout) filed in the same series, across the
+    others, left out with a warning (ITK would stack it with them, and the spacing check call it a slice
+    missing). ``files`` unchanged where every file has one orientation."""
+    import warnings
+
+    if not headers:
+        return files
+    groups = []  # [representative orientation, its files]: within 1e-3 of it (rounding in the tags is not a turn)
+    for f in files:
+        o = np.asarray(headers[f][1], dtype=np.float64)
+        group = next((g for g in groups if np.abs(g[0] - o).max() <= 1e-3), None)
+        if group is None:
+            groups.append([o, [f]])
+        else:
+            group[1].append(f)
+    if len(groups) == 1:
+        return files
+    main, kept = max(groups, key=lambda g: len(g[1]))
+    if len(kept) < 2:
+        return files  # no orientation most slices share: ITK's reading and the checks stand
+    left = [os.path.basename(f) for f in files if f not in set(kept)]
+    warnings.warn(f"DICOM series in {folder!r}: {len(left)} of its {len(files)} slices lie across the others (a "
+                  f"localizer or scout: {', '.join(left[:3])}{', ...' if len(left) > 3 else ''}); read the "
+                  f"{len(kept)} of orientation {[round(float(v), 4) for v in main]}", stacklevel=4)
+    return kept
+
+
+def _rescales_differ(files, headers: dict | None) -> bool:
+    """Whether the slices' Rescale Slope or Intercept differ (a PET's per-slice scale): ITK's series reader
+    takes its pixel type from the first slice, so a first slice of slope 1 and intercept 0 (unsigned 16 bits)
+    truncates the others' fractional values (373.7 read as 373) and wraps their negative ones."""
+    if not headers:
+        return False
+    return len({(headers[f][2].get("0028|1052", ""), headers[f][2].get("0028|1053", "")) for f in files}) > 1
+
+
+def _one_volume(folder: str, files, member: str | None, volume: int | None, headers: dict | None):
+    """The files of one volume of a 4D series (a cardiac CT's phases, a perfusion or DCE time series: every
+    slice position held by the same number of files, one per volume), in GDCM's order: volume ``volume``,
+    else the one holding ``member``; a 4D series without either is refused with the count. ITK would stack
+    all the files as one volume (the steps between them are not even: refused as a slice missing). The
+    volumes are told apart by the first of :data:`_TIME_TAGS` that every file has; ``files`` unchanged for
+    a 3D series (``volume`` then refused)."""
+    def _4d_only():
+        if volume is not None:
+            raise SceneError(f"DICOM series in {folder!r} is one volume: 'volume' (--volume) picks one volume of "
+                             "a 4D series (or file); leave it out")
+        return files
+
+    if len(files) < 2 or headers is None:
+        return _4d_only()  # no position tags: ITK's reading stands
+    o = headers[files[0]][1]
+    normal = np.cross(o[:3], o[3:6])
+    info = [(f, round(float(np.dot(headers[f][0], normal)), 3), headers[f][2]) for f in files]
+    where = {}
+    for f, d, tags in info:
+        where.setdefault(d, []).append((f, tags))
+    counts = {len(v) for v in where.values()}
+    n = counts.pop() if len(counts) == 1 else 1
+    if n == 1 or len(where) < 2:
+        return _4d_only()  # 3D, or positions repeated unevenly: _check_slice_spacing says which
+    tag = next((t for t, _ in _TIME_TAGS if all(t in tags and tags[t] for _, _, tags in info)
+                and all(len({tags[t] for _, tags in v}) == n for v in where.values())), None)
+
+    def key(item):
+        value = item[1].get(tag, "") if tag else ""
+        try:
+            return (0, float(value), "")
+        except ValueError:
+            return (1, 0.0, value)
+
+    stacks = {d: sorted(v, key=key) for d, v in where.items()}
+    order = {f: k for k, f in enumerate(files)}
+    volumes = [sorted((stacks[d][k][0] for d in stacks), key=order.get) for k in range(n)]
+    by = dict(_TIME_TAGS).get(tag, "file name")
+    if volume is None and member is not None:
+        mine = os.path.realpath(member)
+        volume = next(k for k, v in enumerate(volumes) if mine in map(os.path.realpath, v))
+    if volume is None:
+        raise SceneError(f"DICOM series in {folder!r} is 4D: {n} volumes of {len(where)} slices each at the same "
+                         f"positions (phases or time points, told apart by their {by}); rcq renders one 3D volume: "
+                         f"pick one with --volume K, K from 0 to {n - 1} in {by} order, or give one of its files")
+    return volumes[_volume_index(folder, n, volume, (len(where),))]
+
+
+def _one_slice_thickness(scan: Scan, file: str) -> Scan:
+    """A series of one slice: ITK gives it 1 mm along the normal, whatever the slice's thickness. Its Slice
+    Thickness (0018,0050), else its Spacing Between Slices (0018,0088), where given; else 1 mm, said."""
+    import warnings
+
+    import SimpleITK as sitk
+
+    r = sitk.ImageFileReader()
+    r.SetFileName(file)
+    found = None
+    try:
+        r.ReadImageInformation()
+        for tag in ("0018|0050", "0018|0088"):
+            if r.HasMetaDataKey(tag):
+                try:
+                    value = float(r.GetMetaData(tag).strip())
+                except ValueError:
+                    continue
+                if np.isfinite(value) and value > 0:
+                    found = value
+                    break
+    except RuntimeError:
+        pass
+    if found is None:
+        warnings.warn(f"DICOM series {scan.source!r} is one slice without a Slice Thickness or Spacing Between "
+                      "Slices: rendered 1 mm thick", stacklevel=4)
+        return scan
+    spacing = scan.spacing.copy()
+    spacing[2] = found
+    return Scan(data=scan.data, spacing=spacing, origin=scan.origin, direction=scan.direction, source=scan.source,
+                format=scan.format)
 
 
 def _series_label(files) -> str:
@@ -382,29 +731,18 @@ def _series_label(files) -> str:
     return f"{desc or 'no description'}: {len(files)} slices, e.g. {os.path.basename(files[0])}"
 
 
-def _check_slice_spacing(folder: str, files):
+def _check_slice_spacing(folder: str, files, headers: dict | None):
     """Refuse a series whose slices are not evenly spaced along their normal (a slice missing, or unreadable
     and left out by GDCM; two at one position): ITK would stack them evenly at the mean spacing, every slice
     beyond the gap moved, with a warning of its own in its own format. Returns the slices' positions (LPS mm,
-    the files' order), None where fewer than 3 slices or the tags are missing."""
-    import SimpleITK as sitk
-
-    if len(files) < 3:
+    the files' order), None where fewer than 3 slices or the tags are missing (``headers``:
+    :func:`_slice_headers` of the series)."""
+    if len(files) < 3 or headers is None:
         return None
-    positions, normal, where_at = [], None, []
-    for f in files:
-        r = sitk.ImageFileReader()
-        r.SetFileName(f)
-        try:
-            r.ReadImageInformation()
-            pos = [float(v) for v in r.GetMetaData("0020|0032").split("\\")]
-            if normal is None:
-                o = [float(v) for v in r.GetMetaData("0020|0037").split("\\")]
-                normal = np.cross(o[:3], o[3:6])
-        except (RuntimeError, ValueError):  # no position or orientation tags: ITK's reading stands
-            return None
-        where_at.append(pos)
-        positions.append(float(np.dot(pos, normal)))
+    o = headers[files[0]][1]
+    normal = np.cross(o[:3], o[3:6])
+    where_at = [headers[f][0] for f in files]
+    positions = [float(np.dot(pos, normal)) for pos in where_at]
     steps = np.abs(np.diff(positions))
     where = lambda i: (f"slices {i + 1} and {i + 2} in position order ({os.path.basename(files[i])} and "  # noqa: E731
                        f"{os.path.basename(files[i + 1])})")
@@ -518,7 +856,7 @@ def is_scan(path: str) -> bool:
 
 
 def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: str | None = None,
-              offset: int = 0) -> Scan:
+              offset: int = 0, volume: int | None = None) -> Scan:
     """Read a scan (see the module docstring for the formats and the frame).
 
     Args:
@@ -529,6 +867,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         shape, dtype, byte_order, offset: raw files only: (X, Y, Z), a NumPy
             dtype name, ``little`` or ``big`` (default: the dtype's own, as in
             ``>i2``, else little), bytes to skip.
+        volume: which volume (0 to N-1) of a 4D NIfTI, NRRD or MetaImage
+            file (a time series) to read; required where it holds several.
     """
     if not os.path.exists(path):
         raise SceneError(f"scan {path!r} does not exist")
@@ -537,16 +877,23 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         header = next((h for h in (path[:-4] + ".hdr", path[:-4] + ".HDR") if os.path.isfile(h)), None)
         if header is not None:
             path, low = header, header.lower()
-    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + (".npy", ".vol")):
+    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + MGH_EXTENSIONS
+                                           + (".npy", ".vol")):
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
                                    ("byte_order", byte_order is not None), ("offset", bool(offset))) if v]
         if raw_only:
             raise SceneError(f"scan {path!r} carries its own voxel layout; {', '.join(map(repr, raw_only))} "
                              "describe raw files")
+    if volume is not None and not (os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + DICOM_EXTENSIONS
+                                                                       + MGH_EXTENSIONS)):
+        raise SceneError(f"scan {path!r}: 'volume' (--volume) picks one volume of a 4D NIfTI, NRRD or MetaImage "
+                         "file or DICOM series; leave it out")
     if os.path.isdir(path):
-        scan = _read_dicom_series(path)
+        scan = _read_dicom_series(path, volume=volume)
     elif low.endswith(DICOM_EXTENSIONS):
-        scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path)
+        scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path, volume=volume)
+    elif low.endswith(MGH_EXTENSIONS):
+        scan = _read_nifti_sheared(path, "nibabel could not read it as MGH", volume)
     elif low.endswith(".vti"):
         from rcq.io.vtkfile import read_vti
 
@@ -565,8 +912,9 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             img = sitk.ReadImage(path)
         except RuntimeError as exc:
             said = str(exc).strip().splitlines()[-1]
-            if low.endswith(NIFTI_EXTENSIONS) and "orthonormal" in said:  # a sheared affine
-                scan = _read_nifti_sheared(path, said)
+            if low.endswith(NIFTI_EXTENSIONS) and ("orthonormal" in said or _is_nifti2(path)):
+                # a sheared affine, or NIfTI-2 (which SimpleITK 2.5's NIfTI reader does not take): nibabel reads it
+                scan = _read_nifti_sheared(path, said, volume)
                 if spacing is not None:
                     raise SceneError(f"scan {path!r} carries its own voxel spacing; 'spacing' is for .npy, .vol "
                                      "and raw files") from None
@@ -574,13 +922,15 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             raise SceneError(_unreadable(path, said)) from None
         if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
             _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
-        scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS + (".vtk",) if low.endswith(e)).lstrip("."))
+        scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS + (".vtk",) if low.endswith(e)).lstrip("."),
+                          volume)
         if low.endswith(NIFTI_EXTENSIONS):
             # ITK takes the qform where the sform's code is not 'scanner' (aligned, Talairach, MNI) and both
             # are set; nibabel, FSL and SPM take the sform: the affine the README and the Scan promise
             affine = _nifti_affine(path)
             if affine is not None:
                 scan = _with_affine(scan, affine)
+            _warn_nifti_nonfinite(path, scan.data)
     elif low.endswith(".npy"):
         with open(path, "rb") as fh:
             if fh.read(6) != b"\x93NUMPY":  # else NumPy reads any other bytes as a pickle and says to allow it
