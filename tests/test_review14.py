@@ -290,28 +290,23 @@ def test_a_scans_scene_resized_with_d_res_keeps_its_square_image(tmp_path, capsy
 
 def test_a_file_rcq_does_not_read_says_what_it_is_and_what_to_do(tmp_path, capsys):
     """A microscopist renders their TIFF stack (``rcq render stack.tif -o x.png``), a user their DICOM slice
-    exported without an extension (``IM0001``), another a ``.nii.gz`` renamed ``.nii``: rcq said "scene
+    exported without an extension (``IM0001``: now read as DICOM by its content, test_scan_cli), another a
+    ``.nii.gz`` renamed ``.nii``: rcq said "scene
     file 'stack.tif' is not valid XML: syntax error: line 1, column 0" (the DICOM file likewise), and for the
     renamed NIfTI "sitk::ERROR: Unable to determine ImageIO reader": nothing says what the file is or what
     to do. Now the message names what the first bytes say it is, and what to do (write the stack as NRRD,
     NIfTI or .npy with its spacing; name the DICOM file .dcm or give its folder; name the gzip file by what
     it holds)."""
     import gzip
-    import shutil
 
     import nibabel as nib
     import SimpleITK as sitk
 
-    from tests.scan.test_readers import write_dicom_series
-
     stack = str(tmp_path / "stack.tif")
     sitk.WriteImage(sitk.GetImageFromArray(np.zeros((3, 4, 5), np.uint8)), stack)
-    write_dicom_series(sitk.GetImageFromArray(np.zeros((3, 4, 5), np.int16)), str(tmp_path / "series"))
-    shutil.copy(tmp_path / "series" / "slice0001.dcm", tmp_path / "IM0001")
     nii = tmp_path / "t1.nii"
     nii.write_bytes(gzip.compress(nib.Nifti1Image(np.zeros((3, 4, 5), np.int16), np.eye(4)).to_bytes()))
     for path, said in ((stack, "it is a TIFF image: rcq does not read TIFF: write the stack as NRRD or NIfTI"),
-                       (str(tmp_path / "IM0001"), "it is a DICOM file: name it .dcm, or give the folder"),
                        (str(nii), "it is gzip-compressed: name it by what it holds (e.g. scan.nii.gz)")):
         for cmd in (["render", path, "-o", str(tmp_path / "x.png")], ["scene", path, "-o", str(tmp_path / "x.xml")]):
             assert main(cmd) == 2

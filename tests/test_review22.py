@@ -678,7 +678,8 @@ def test_a_dicom_file_without_extension_with_scan_flags_says_what_it_is(tmp_path
     file (e.g. scan.nii.gz); for an XML scene edit it, fill its <default>s with -D ...': the file was
     taken for an XML scene and the user told that their scan flags do not apply to it. Now: ''IM0003' is
     not an XML scene; it is a DICOM file: name it .dcm, or give the folder that holds its series (--res:
-    flags for scans)', what the same file without flags already said."""
+    flags for scans)', what the same file without flags already said. Since then a DICOM file is known by
+    its content (tests/scan/test_scan_cli.py): it renders, flags and all, as its folder does."""
     import os
 
     from rcq.cli import main
@@ -687,10 +688,8 @@ def test_a_dicom_file_without_extension_with_scan_flags_says_what_it_is(tmp_path
     first = sorted(os.listdir(series))[0]
     bare = os.path.join(series, "IM0003")
     os.rename(os.path.join(series, first), bare)
-    assert main(["render", bare, "-o", str(tmp_path / "ct.png"), "--res", "96"]) == 2
-    err = capsys.readouterr().err
-    assert "is not an XML scene; it is a DICOM file: name it .dcm, or give the folder that holds its series " \
-           "(--res: flags for scans)" in err, err
+    assert main(["render", bare, "-o", str(tmp_path / "ct.png"), "--res", "8"]) == 0, capsys.readouterr().err
+    assert (tmp_path / "ct.png").exists()
     assert main(["render", series, "-o", str(tmp_path / "ct.png"), "--res", "8"]) == 0  # its folder renders
 
 

@@ -21,7 +21,8 @@ Formats, by extension (a folder is a DICOM series):
 a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       sorted by position; rescale applied)
 ``.dcm``, ``.ima``    one slice of a DICOM series: the series in its folder
-                      that holds it
+                      that holds it (also a file without a known extension
+                      whose content is DICOM: a PACS export's ``IM0001``)
 ``.npy``              NumPy, indexed ``[x, y, z]`` like nibabel's arrays;
                       ``spacing`` (default 1 mm), origin 0, axes along RAS
 ``.vol``              Mitsuba's grid (channel 0); ``spacing`` as for ``.npy``
@@ -850,9 +851,16 @@ def _check_data_file(path: str) -> None:
 
 
 def is_scan(path: str) -> bool:
-    """Whether ``path`` looks like a scan rather than a Mitsuba scene (``.xml``)."""
+    """Whether ``path`` looks like a scan rather than a Mitsuba scene (``.xml``): a folder, a scan's extension,
+    or a DICOM file by its content (PACS exports and CDs name slices ``IM0001``, ``I1000000``: no extension)."""
     low = path.lower()
-    return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS)
+    return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS) or _dicom_by_content(path)
+
+
+def _dicom_by_content(path: str) -> bool:
+    """A file whose name says nothing rcq reads (not ``.xml``, no scan extension) that is a DICOM Part 10 file."""
+    low = path.lower()
+    return (not low.endswith((".xml",) + SCAN_EXTENSIONS) and os.path.isfile(path) and _is_dicom_file(path))
 
 
 def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: str | None = None,
@@ -873,24 +881,25 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
     if not os.path.exists(path):
         raise SceneError(f"scan {path!r} does not exist")
     low = path.lower()
+    dicom_file = low.endswith(DICOM_EXTENSIONS) or (shape is None and dtype is None and _dicom_by_content(path))
     if low.endswith(".img") and shape is None and dtype is None:  # the voxels of a NIfTI pair (SPM's .hdr/.img)
         header = next((h for h in (path[:-4] + ".hdr", path[:-4] + ".HDR") if os.path.isfile(h)), None)
         if header is not None:
             path, low = header, header.lower()
-    if os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + MGH_EXTENSIONS
-                                           + (".npy", ".vol")):
+    if os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + MGH_EXTENSIONS
+                                                         + (".npy", ".vol")):
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
                                    ("byte_order", byte_order is not None), ("offset", bool(offset))) if v]
         if raw_only:
             raise SceneError(f"scan {path!r} carries its own voxel layout; {', '.join(map(repr, raw_only))} "
                              "describe raw files")
-    if volume is not None and not (os.path.isdir(path) or low.endswith(SITK_EXTENSIONS + DICOM_EXTENSIONS
-                                                                       + MGH_EXTENSIONS)):
+    if volume is not None and not (os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS
+                                                                                     + MGH_EXTENSIONS)):
         raise SceneError(f"scan {path!r}: 'volume' (--volume) picks one volume of a 4D NIfTI, NRRD or MetaImage "
                          "file or DICOM series; leave it out")
     if os.path.isdir(path):
         scan = _read_dicom_series(path, volume=volume)
-    elif low.endswith(DICOM_EXTENSIONS):
+    elif dicom_file:  # a slice: its series (named .dcm or .ima, or a DICOM file without an extension)
         scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path, volume=volume)
     elif low.endswith(MGH_EXTENSIONS):
         scan = _read_nifti_sheared(path, "nibabel could not read it as MGH", volume)

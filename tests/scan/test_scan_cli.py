@@ -168,3 +168,39 @@ def test_ct_presets_show_a_hu_phantom_without_warnings(preset):
     if preset == "auto":
         assert prep.info["preset"] == "ct-bone"
     assert render_scan(prep)[..., 3].max() > 0.2
+
+
+def test_a_dicom_file_without_an_extension_is_read_as_its_series(tmp_path, capsys):
+    """A PACS export or a CD names its slices IM0000, IM0001 ... (no extension). ``rcq render export/IM0001``
+    said "it is a DICOM file: name it .dcm, or give the folder"; now the file is a DICOM file by its content
+    ('DICM' after the 128-byte preamble) and its series is read, as for a .dcm: the same volume as the folder's
+    (values 0 .. 59 in z, y, x order), and the same scene."""
+    import shutil
+
+    import SimpleITK as sitk
+
+    from rcq.io.readers import is_scan, read_scan
+    from tests.scan.test_readers import write_dicom_series
+
+    vals = np.arange(60, dtype=np.int16).reshape(3, 4, 5)
+    write_dicom_series(sitk.GetImageFromArray(vals), str(tmp_path / "s"))
+    export = tmp_path / "export"
+    export.mkdir()
+    for k, name in enumerate(sorted(os.listdir(tmp_path / "s"))):
+        shutil.copy(tmp_path / "s" / name, export / f"IM{k:04d}")
+    one = str(export / "IM0001")
+    assert is_scan(one)
+    by_file, by_folder = read_scan(one), read_scan(str(tmp_path / "s"))
+    assert np.array_equal(by_file.data, by_folder.data) and by_file.data.size == 60
+    assert sorted(np.unique(by_file.data).tolist()) == list(range(60))
+    assert np.allclose(by_file.to_world, by_folder.to_world)
+    assert cli.main(["scene", one, "-o", str(tmp_path / "x.xml")]) == 0
+    assert (tmp_path / "data" / "x.vol").exists()
+    # raw flags still make it raw: the user said how to read it
+    from rcq.errors import SceneError
+
+    with pytest.raises(SceneError, match="raw .*needs 64 bytes"):
+        read_scan(one, shape=(2, 2, 2), dtype="float64")
+    # a file that is not DICOM and has no extension is still no scan
+    (tmp_path / "notes").write_text("hello")
+    assert not is_scan(str(tmp_path / "notes"))
