@@ -312,6 +312,53 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
                 direction=affine[:3, :3] / spacing[None, :], source=path, format=fmt)
 
 
+def _nrrd_header(head: bytes):
+    """A NRRD header's fields (lower-case keys; ``key:=value`` key/value pairs too) and the offset just past the
+    blank line that ends an attached header (None where none is within ``head``)."""
+    fields, pos = {}, 0
+    for line in head.split(b"\n"):
+        pos += len(line) + 1
+        text = line.decode("utf-8", "replace").strip()
+        if not text:  # the blank line that ends an attached header
+            return fields, pos
+        key, sep, value = text.partition(":")
+        if sep and not text.startswith("#"):
+            fields[key.strip().lower()] = value.lstrip("=").strip()
+    return fields, None
+
+
+#: NRRD ``space units`` (one quoted string per world axis), in millimetres
+UNITS_MM = {**dict.fromkeys(("mm", "millimeter", "millimeters", "millimetre", "millimetres"), 1.0),
+            **dict.fromkeys(("um", "\u00b5m", "\u03bcm", "micron", "microns", "micrometer", "micrometers",
+                             "micrometre", "micrometres"), 1e-3),
+            **dict.fromkeys(("nm", "nanometer", "nanometers", "nanometre", "nanometres"), 1e-6),
+            **dict.fromkeys(("cm", "centimeter", "centimeters", "centimetre", "centimetres"), 10.0),
+            **dict.fromkeys(("m", "meter", "meters", "metre", "metres"), 1000.0)}
+
+
+def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
+    """``scan`` (read by ITK, which takes every NRRD's coordinates as millimetres) in millimetres where the
+    header's ``space units`` say another unit (a micro-CT in "microns": 1000 times too large before)."""
+    try:
+        with open(path, "rb") as fh:
+            fields, _ = _nrrd_header(fh.read(1 << 16))
+    except OSError:
+        return scan
+    said = fields.get("space units")
+    if not said:
+        return scan
+    units = re.findall(r'"([^"]*)"', said) or said.split()
+    if len(units) != 3 or any(u.strip().lower() not in UNITS_MM for u in units):
+        raise SceneError(f"scan {path!r}: its header's space units {said!r} are not three of "
+                         "mm, um (microns), nm, cm, m (one per axis, each quoted); rcq places a scan in "
+                         "millimetres: correct the header's 'space units'")
+    f = np.array([UNITS_MM[u.strip().lower()] for u in units])
+    if np.all(f == 1.0):
+        return scan
+    affine = np.diag(np.r_[f, 1.0]) @ scan.affine  # world axis by world axis (RAS and LPS share them)
+    return _with_affine(scan, affine)
+
+
 def _data_layout(path: str):
     """Where an uncompressed NRRD's or MetaImage's voxels lie: (data file, bytes before them), read from the
     header; None where they are compressed, split over several files, or placed by a skip this does not follow."""
@@ -324,16 +371,7 @@ def _data_layout(path: str):
         return None
     fields, end = {}, None
     if low.endswith((".nrrd", ".nhdr")):
-        pos = 0
-        for line in head.split(b"\n"):
-            pos += len(line) + 1
-            text = line.decode("utf-8", "replace").strip()
-            if not text:  # the blank line that ends an attached header
-                end = pos
-                break
-            key, sep, value = text.partition(":")
-            if sep and not text.startswith("#"):
-                fields[key.strip().lower()] = value.lstrip("=").strip()
+        fields, end = _nrrd_header(head)
         if fields.get("encoding", "").lower() != "raw" or "line skip" in fields or "lineskip" in fields:
             return None
         skip = int(fields.get("byte skip", fields.get("byteskip", "0")) or 0)
@@ -933,6 +971,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
         scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS + (".vtk",) if low.endswith(e)).lstrip("."),
                           volume)
+        if low.endswith((".nrrd", ".nhdr")):
+            scan = _nrrd_in_mm(scan, path)
         if low.endswith(NIFTI_EXTENSIONS):
             # ITK takes the qform where the sform's code is not 'scanner' (aligned, Talairach, MNI) and both
             # are set; nibabel, FSL and SPM take the sform: the affine the README and the Scan promise

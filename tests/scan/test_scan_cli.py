@@ -204,3 +204,35 @@ def test_a_dicom_file_without_an_extension_is_read_as_its_series(tmp_path, capsy
     # a file that is not DICOM and has no extension is still no scan
     (tmp_path / "notes").write_text("hello")
     assert not is_scan(str(tmp_path / "notes"))
+
+
+def _nrrd(path, units, data):
+    hdr = ("NRRD0004\ntype: short\ndimension: 3\nspace: left-posterior-superior\nsizes: 4 3 2\n"
+           "space directions: (20,0,0) (0,20,0) (0,0,50)\nspace origin: (1000,2000,3000)\n"
+           + (f"space units: {units}\n" if units else "") + "endian: little\nencoding: raw\n\n")
+    path.write_bytes(hdr.encode() + data.tobytes())
+    return str(path)
+
+
+def test_a_nrrd_in_microns_is_placed_in_millimetres(tmp_path):
+    """A micro-CT saved by 3D Slicer or teem as NRRD with ``space units: "microns" "microns" "microns"`` (20 um
+    voxels, 50 um slices): ITK reads every NRRD as millimetres, so rcq placed it 1000 times too large (spacing
+    20 mm, origin 1 m off; ``rcq scene`` wrote those coordinates). Now the header's units are applied: spacing
+    (0.02, 0.02, 0.05) mm and origin (-1, -2, 3) mm (LPS (1000, 2000, 3000) um -> RAS mm: x and y negated,
+    times 1e-3). Each axis has its own unit; an unknown unit is refused, naming the field."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    data = np.arange(24, dtype=np.int16).reshape(2, 3, 4)
+    none = read_scan(_nrrd(tmp_path / "a.nrrd", None, data))
+    mm = read_scan(_nrrd(tmp_path / "b.nrrd", '"mm" "mm" "mm"', data))
+    um = read_scan(_nrrd(tmp_path / "c.nrrd", '"microns" "microns" "microns"', data))
+    mixed = read_scan(_nrrd(tmp_path / "d.nrrd", '"um" "um" "cm"', data))
+    for s in (none, mm):
+        assert np.allclose(s.spacing, [20, 20, 50]) and np.allclose(s.origin, [-1000, -2000, 3000])
+    assert np.allclose(um.spacing, [0.02, 0.02, 0.05]) and np.allclose(um.origin, [-1, -2, 3])
+    assert np.allclose(mixed.spacing, [0.02, 0.02, 500]) and np.allclose(mixed.origin, [-1, -2, 30000])
+    assert np.allclose(um.direction, none.direction)
+    assert np.array_equal(um.data, none.data)
+    with pytest.raises(SceneError, match="space units"):
+        read_scan(_nrrd(tmp_path / "e.nrrd", '"furlong" "mm" "mm"', data))
