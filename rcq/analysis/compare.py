@@ -131,6 +131,34 @@ def metrics(img: np.ndarray, ref: np.ndarray) -> dict:
     return out
 
 
+def medium_pixels(scene, sub: int = 4, max_hits: int = 16) -> np.ndarray:
+    """The film's pixels (H, W) that some of ``sub`` x ``sub`` rays per pixel carry into a medium: rays walk
+    through the scene's medium-transition shapes and stop at any other surface. Elsewhere every method
+    shows the same background, so errors there are 0: a frame whose medium is small dilutes the frame's
+    RMSE by the square root of the medium's share."""
+    s = scene.sensors()[0]
+    W, H = (int(v) for v in s.film().crop_size())
+    y, x = np.mgrid[0:H * sub, 0:W * sub]
+    pos = mi.Point2f(((x.ravel() + 0.5) / (W * sub)).astype(np.float32),
+                     ((y.ravel() + 0.5) / (H * sub)).astype(np.float32))
+    ray, _ = s.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
+    live, hit = mi.Bool(True), mi.Bool(False)
+    for _ in range(max_hits):
+        si = scene.ray_intersect(ray, live)
+        live = live & si.is_valid() & si.shape.is_medium_transition()
+        hit |= live
+        ray = si.spawn_ray(ray.d)
+    return np.array(hit, bool).reshape(H, sub, W, sub).any(axis=(1, 3))
+
+
+def medium_metrics(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> dict:
+    """RMSE and mean absolute error over the pixels of ``mask`` alone (None where it holds none)."""
+    if not mask.any():
+        return {"rmse_medium": None, "mean_abs_medium": None}
+    d = io.colour(img).astype(np.float64)[mask] - io.colour(ref)[mask]
+    return {"rmse_medium": math.sqrt(float(np.mean(d * d))), "mean_abs_medium": float(np.abs(d).mean())}
+
+
 def _timed(scene, integrator, spp, seed):
     t0 = time.perf_counter()
     render(scene, integrator=integrator, spp=spp, seed=seed)
@@ -242,18 +270,22 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
             tick()
         return refs[(spp, f)]
 
+    mask = medium_pixels(scene)
+    covered = {"pixels": int(mask.sum()), "of": int(mask.size), "share": float(mask.mean()),
+               "width": int(mask.shape[1]), "height": int(mask.shape[0])}
+    result["medium_pixels"] = covered
     rows = []
     for f in f_sweep:
         img, sec, comp = _timed(scene, _raycast(f), spp_rc, 0)
         bar.update(2)
         rows.append({"method": "raycast", "setting": f"f={f:g}", "seconds": sec, "compile_s": comp,
-                     **metrics(img, reference(spp_rc))})
+                     **metrics(img, reference(spp_rc)), **medium_metrics(img, reference(spp_rc), mask)})
         progress(f"raycast f={f:g}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
     for spp in spp_sweep:
         img, sec, comp = _timed(scene, volpath, spp, 0)
         bar.update(2)
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
-                     **metrics(img, reference(spp, 16.0))})
+                     **metrics(img, reference(spp, 16.0)), **medium_metrics(img, reference(spp, 16.0), mask)})
         progress(f"volpath spp={spp}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
     inexact = [g for g in grids if g.wrap != "clamp" or g.filter != "trilinear"]
     if not scattering and inexact:  # rcq_exact integrates clamped trilinear grids only
@@ -277,6 +309,15 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         entry["ratio"] = entry["volpath"][0] / max(entry["raycast"][0], 1e-12)
         targets[f"{target:g}"] = entry
     result["time_to_rmse"] = targets
+    if covered["pixels"]:  # the same, with the errors over the medium's pixels alone
+        targets = {}
+        for target in (1e-2, 1e-3):
+            entry = {m: time_to_reach([(r["seconds"], r["rmse_medium"]) for r in rows if r["method"] == m], target)
+                     for m in ("raycast", "volpath")}
+            entry["ratio"] = entry["volpath"][0] / max(entry["raycast"][0], 1e-12)
+            targets[f"{target:g}"] = entry
+        result["time_to_rmse_medium"] = targets
+    progress(coverage_line(covered))
     speed_vs_error_plot(rows, put("speed_vs_error.png"))
 
     # 3. multiple scattering left out
@@ -295,7 +336,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     bar.close()
     with io.atomic_path(put("compare.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(result, fh, indent=2)
-    cols = ["method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip"]
+    cols = ["method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip",
+            "rmse_medium", "mean_abs_medium"]
     with io.atomic_path(put("compare.csv"), ".csv") as tmp, \
              open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
@@ -305,13 +347,24 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     return result
 
 
+def coverage_line(covered: dict) -> str:
+    """What the frame's errors are averaged over: the share of the pixels the medium covers."""
+    return (f"errors: RMSE, max, PSNR and FLIP over the whole {covered['width']}x{covered['height']} frame; "
+            f"the medium covers {covered['pixels']} of its {covered['of']} pixels ({100 * covered['share']:.1f} %), "
+            "the others show the same background in every method (error 0 there): 'RMSE(med)' is over the "
+            "medium's pixels alone")
+
+
 def format_table(result: dict) -> str:
     lines = [f"{'method':8s} {'setting':9s} {'seconds':>8s} {'compile':>8s} {'RMSE':>9s} {'max':>9s} "
-             f"{'PSNR':>7s} {'FLIP':>7s}"]
+             f"{'PSNR':>7s} {'FLIP':>7s} {'RMSE(med)':>9s}"]
     for r in result["rows"]:
         flip = "-" if r["flip"] is None else f"{r['flip']:.4f}"
+        med = "-" if r.get("rmse_medium") is None else f"{r['rmse_medium']:.2e}"
         lines.append(f"{r['method']:8s} {r['setting']:9s} {r['seconds']:8.3f} {r['compile_s']:8.3f} "
-                     f"{r['rmse']:9.2e} {r['max_abs']:9.2e} {r['psnr_db']:7.1f} {flip:>7s}")
+                     f"{r['rmse']:9.2e} {r['max_abs']:9.2e} {r['psnr_db']:7.1f} {flip:>7s} {med:>9s}")
+    if "medium_pixels" in result:
+        lines.append(coverage_line(result["medium_pixels"]))
     if "environment_scattering" in result:
         e = result["environment_scattering"]
         lines.append(f"environment's single scattering (Monte Carlo, env_samples={e['env_samples']}): "
@@ -321,4 +374,8 @@ def format_table(result: dict) -> str:
     for target, e in result["time_to_rmse"].items():
         lines.append(f"time to RMSE {target}: raycast {e['raycast'][0]:.3g} s ({e['raycast'][1]}), "
                      f"volpath {e['volpath'][0]:.3g} s ({e['volpath'][1]}): ratio {e['ratio']:.3g}")
+    for target, e in result.get("time_to_rmse_medium", {}).items():
+        lines.append(f"time to RMSE {target} over the medium's pixels: raycast {e['raycast'][0]:.3g} s "
+                     f"({e['raycast'][1]}), volpath {e['volpath'][0]:.3g} s ({e['volpath'][1]}): "
+                     f"ratio {e['ratio']:.3g}")
     return "\n".join(lines)

@@ -183,7 +183,7 @@ def speed_vs_error_plot(rows, path: str) -> None:
     for target in (1e-2, 1e-3):
         ax.axhline(target, color="grey", lw=0.6, ls=":")
     ax.set_xlabel("seconds per image (after warm-up)")
-    ax.set_ylabel("RMSE against the reference")
+    ax.set_ylabel("RMSE against the reference (whole frame)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     _save(fig, path, dpi=100)
