@@ -66,3 +66,27 @@ def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys):
             assert f"{r['rmse_medium']:.2e}" in text
     assert "time to RMSE 0.001 over the medium's pixels" in text
     assert res["time_to_rmse_medium"]["0.001"]["ratio"] > 3 * res["time_to_rmse"]["0.001"]["ratio"]
+
+
+def test_time_to_rmse_extrapolates_from_the_highest_setting_and_raycast_by_its_f():
+    """``rcq compare sph.xml --quick --res 32``: a user's scattering homogeneous sphere (albedo 0.8, a point
+    light). raycast's rows over the medium's pixels: f = 0.5, 1, 2, 4 took 0.040, 0.034, 0.031, 0.030 s
+    (small images: timings are noise) with RMSE 5.64e-3, 5.64e-3, 2.89e-3, 1.00e-3. Before, the time to
+    RMSE 1e-3 was extrapolated from the slowest point, f = 0.5, as Monte Carlo: 0.040 * 5.64^2 = 1.27 s,
+    and the report said volpath reaches 1e-3 in a fifth of raycast's time (ratio 0.21). The full compare
+    measures f = 8 at 0.037 s, RMSE 3.05e-4: raycast is there already at f = 4 to 8. Now raycast's error
+    is extrapolated by its f (error ~ f^-1.5 from f = 2, 4: f = 4.0, 0.030 s), volpath's from its highest
+    spp as 1/sqrt(spp); the ratio came out 9.4."""
+    from rcq.analysis.compare import time_to_reach
+
+    pts = [(0.040, 5.64e-3), (0.034, 5.64e-3), (0.031, 2.89e-3), (0.030, 1.004e-3)]
+    s, how = time_to_reach(pts, 1e-3, rates=[0.5, 1, 2, 4], monte_carlo=False)
+    assert 0.030 < s < 0.032 and "f^-1.5" in how, (s, how)
+    s, how = time_to_reach(pts[:3] + [(0.030, 1.6e-3)], 1e-4, rates=[0.5, 1, 2, 4], monte_carlo=False)
+    # error 2.89e-3 -> 1.6e-3 from f = 2 to 4: p = 0.85, f = 4 * 16^(1/0.85) = 104, time 0.030 * 104 / 4
+    assert abs(s - 0.030 * 16 ** (1 / (np.log(2.89 / 1.6) / np.log(2)))) < 1e-9, (s, how)
+    s, how = time_to_reach(pts[:3] + [(0.030, 3e-3)], 1e-3, rates=[0.5, 1, 2, 4], monte_carlo=False)
+    assert s == float("inf") and how.startswith("not reached"), (s, how)
+    # volpath: from the highest spp (16: 0.020 s, 2e-3), not the slowest point (spp 4 at 0.025 s, 8e-3)
+    s, how = time_to_reach([(0.025, 8e-3), (0.020, 2e-3)], 1e-3, rates=[4, 16])
+    assert abs(s - 0.020 * 4) < 1e-12 and "1/sqrt" in how, (s, how)

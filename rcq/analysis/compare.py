@@ -159,6 +159,13 @@ def medium_metrics(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> dict:
     return {"rmse_medium": math.sqrt(float(np.mean(d * d))), "mean_abs_medium": float(np.abs(d).mean())}
 
 
+def _reach(rows, key, method, target):
+    """:func:`time_to_reach` for ``method``'s rows, their ``key`` error, by their spp or f."""
+    mine = [r for r in rows if r["method"] == method]
+    rates = [float(r["setting"].split("=", 1)[1]) for r in mine]
+    return time_to_reach([(r["seconds"], r[key]) for r in mine], target, rates, monte_carlo=method == "volpath")
+
+
 def _timed(scene, integrator, spp, seed):
     t0 = time.perf_counter()
     render(scene, integrator=integrator, spp=spp, seed=seed)
@@ -173,9 +180,13 @@ def _raycast(f, termination=0.0):
     return mi.load_dict({"type": "raycast", "samples_per_voxel": float(f), "termination": termination})
 
 
-def time_to_reach(points, target: float):
-    """Seconds to reach RMSE ``target``, log-log interpolated (extrapolated as
-    1/sqrt(spp) from the last point for Monte Carlo); (seconds, how)."""
+def time_to_reach(points, target: float, rates=None, monte_carlo: bool = True):
+    """Seconds to reach RMSE ``target``, log-log interpolated; (seconds, how). Beyond the points it is
+    extrapolated from the one of the highest rate (``rates``: each point's spp or f; without them the
+    slowest point): as 1/sqrt(spp) for Monte Carlo (volpath); for a ray caster (``monte_carlo=False``),
+    whose error is its deterministic discretisation error (the same pixel samples as its reference),
+    error ~ f^-p with p from the two highest f, and time ~ f. (Timings of small images are noisy: the
+    slowest point may be the lowest setting, far from the target.)"""
     pts = sorted(points)
     for (s0, e0), (s1, e1) in zip(pts, pts[1:], strict=False):
         if e0 >= target >= e1 and e0 > 0 and e1 > 0:
@@ -184,8 +195,17 @@ def time_to_reach(points, target: float):
     reached = [s for s, e in pts if e <= target]
     if reached:
         return min(reached), "measured"
-    s, e = pts[-1]
-    return s * (e / target) ** 2, "extrapolated (error ~ 1/sqrt(time))"
+    by_rate = [p for _, p in sorted(zip(rates, points, strict=True))] if rates is not None else pts
+    s, e = by_rate[-1]
+    if monte_carlo:
+        return s * (e / target) ** 2, "extrapolated (error ~ 1/sqrt(time))"
+    f0, f1 = sorted(rates)[-2:]
+    e0 = by_rate[-2][1]
+    if not (e0 > e > 0 and f1 > f0):
+        return float("inf"), f"not reached (error {e:.3g} at f={f1:g} does not fall with f)"
+    p = math.log(e0 / e) / math.log(f1 / f0)
+    f = f1 * (e / target) ** (1 / p)
+    return s * f / f1, f"extrapolated (error ~ f^-{p:.2g} from f={f0:g},{f1:g}: f={f:.3g}; time ~ f)"
 
 
 def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = False, defines=None,
@@ -304,16 +324,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     for target in (1e-2, 1e-3):
         entry = {}
         for method in ("raycast", "volpath"):
-            pts = [(r["seconds"], r["rmse"]) for r in rows if r["method"] == method]
-            entry[method] = time_to_reach(pts, target)
+            entry[method] = _reach(rows, "rmse", method, target)
         entry["ratio"] = entry["volpath"][0] / max(entry["raycast"][0], 1e-12)
         targets[f"{target:g}"] = entry
     result["time_to_rmse"] = targets
     if covered["pixels"]:  # the same, with the errors over the medium's pixels alone
         targets = {}
         for target in (1e-2, 1e-3):
-            entry = {m: time_to_reach([(r["seconds"], r["rmse_medium"]) for r in rows if r["method"] == m], target)
-                     for m in ("raycast", "volpath")}
+            entry = {m: _reach(rows, "rmse_medium", m, target) for m in ("raycast", "volpath")}
             entry["ratio"] = entry["volpath"][0] / max(entry["raycast"][0], 1e-12)
             targets[f"{target:g}"] = entry
         result["time_to_rmse_medium"] = targets
