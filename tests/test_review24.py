@@ -65,6 +65,7 @@ def test_compare_says_how_much_of_the_frame_the_medium_covers(tmp_path, capsys):
             assert abs(r["rmse_medium"] * np.sqrt(cov["share"]) / r["rmse"] - 1) < 1e-6
             assert f"{r['rmse_medium']:.2e}" in text
     assert "time to RMSE 0.001 over the medium's pixels" in text
+    assert not res["raycast_monte_carlo"] and "Monte Carlo noise" not in text
     assert res["time_to_rmse_medium"]["0.001"]["ratio"] > 3 * res["time_to_rmse"]["0.001"]["ratio"]
 
 
@@ -90,3 +91,33 @@ def test_time_to_rmse_extrapolates_from_the_highest_setting_and_raycast_by_its_f
     # volpath: from the highest spp (16: 0.020 s, 2e-3), not the slowest point (spp 4 at 0.025 s, 8e-3)
     s, how = time_to_reach([(0.025, 8e-3), (0.020, 2e-3)], 1e-3, rates=[4, 16])
     assert abs(s - 0.020 * 4) < 1e-12 and "1/sqrt" in how, (s, how)
+
+
+def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(tmp_path, capsys):
+    """A user's scene: two homogeneous cubes in an ``envmap``, one absorbing (sigma_t 0.6), one scattering
+    (albedo 0.5, sigma_t 1), ``<integrator type="path">``. ``rcq compare two.xml --quick --res 32``.
+    raycast's rows (4 spp against raycast f = 64 at 4 spp) then hold the Monte Carlo noise of the
+    environment's single scattering (env_samples = 1): f = 2, 4, 16 gave RMSE 1.07e-2, 8.2e-3, 4.8e-3 against
+    f = 64; with env_samples = 0 all three are 2.8e-9 (the media are homogeneous: exact). Before, the
+    report presented these as raycast's discretisation error, and (after the fix before this one) its
+    time to RMSE 1e-3 was extrapolated by f as error ~ f^-0.39: f = 855, 3.3 s. Now it says the rows are
+    Monte Carlo noise and extrapolates them as 1/sqrt(time): 2.4 s, volpath 21 s, ratio 8.7. The
+    absorption-only slab (no sampled scattering) keeps the f law."""
+    xml = SLAB.replace('<rgb name="albedo" value="0, 0, 0"/>', '<float name="albedo" value="0.5"/>')
+    xml = xml.replace('<rgb name="sigma_t" value="0.5, 0.5, 0.5"/>', '<float name="sigma_t" value="1"/>')
+    path = tmp_path / "scatter.xml"
+    path.write_text(xml.format(integrator="path", distance=6, width=16, height=16), encoding="utf-8")
+    out = tmp_path / "out"
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # samples_per_voxel too low for a homogeneous medium's scattering
+        assert cli.main(["compare", str(path), "-o", str(out), "--quick", "-q", "--res", "16"]) == 0
+    text = capsys.readouterr().out
+    res = json.loads((out / "compare.json").read_text(encoding="utf-8"))
+    assert res["raycast_monte_carlo"] and "raycast's rows hold the Monte Carlo noise" in text
+    raycast = [r["rmse"] for r in res["rows"] if r["method"] == "raycast"]
+    assert max(raycast) > 1e-3  # the noise: an exact homogeneous absorber alone would give ~1e-9
+    for entry in (*res["time_to_rmse"].values(), *res["time_to_rmse_medium"].values()):
+        seconds, how = entry["raycast"]
+        assert how in ("measured", "interpolated") or "1/sqrt" in how, how

@@ -159,11 +159,13 @@ def medium_metrics(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> dict:
     return {"rmse_medium": math.sqrt(float(np.mean(d * d))), "mean_abs_medium": float(np.abs(d).mean())}
 
 
-def _reach(rows, key, method, target):
-    """:func:`time_to_reach` for ``method``'s rows, their ``key`` error, by their spp or f."""
+def _reach(rows, key, method, target, raycast_mc=False):
+    """:func:`time_to_reach` for ``method``'s rows, their ``key`` error, by their spp or f; raycast's as
+    Monte Carlo where ``raycast_mc`` (its environment's single scattering is sampled)."""
     mine = [r for r in rows if r["method"] == method]
     rates = [float(r["setting"].split("=", 1)[1]) for r in mine]
-    return time_to_reach([(r["seconds"], r[key]) for r in mine], target, rates, monte_carlo=method == "volpath")
+    return time_to_reach([(r["seconds"], r[key]) for r in mine], target, rates,
+                         monte_carlo=method == "volpath" or raycast_mc)
 
 
 def _timed(scene, integrator, spp, seed):
@@ -294,6 +296,11 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     covered = {"pixels": int(mask.sum()), "of": int(mask.size), "share": float(mask.mean()),
                "width": int(mask.shape[1]), "height": int(mask.shape[0])}
     result["medium_pixels"] = covered
+    # with the environment's single scattering sampled (env_samples > 0), raycast's rows hold its Monte Carlo
+    # noise at spp_rc against the reference's: not a discretisation error that falls with f
+    env_n = _raycast(1.0).renderer.options.env_samples
+    raycast_mc = bool(scattering and scene.environment() is not None and env_n > 0)
+    result["raycast_monte_carlo"] = raycast_mc
     rows = []
     for f in f_sweep:
         img, sec, comp = _timed(scene, _raycast(f), spp_rc, 0)
@@ -324,18 +331,21 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     for target in (1e-2, 1e-3):
         entry = {}
         for method in ("raycast", "volpath"):
-            entry[method] = _reach(rows, "rmse", method, target)
+            entry[method] = _reach(rows, "rmse", method, target, raycast_mc)
         entry["ratio"] = entry["volpath"][0] / max(entry["raycast"][0], 1e-12)
         targets[f"{target:g}"] = entry
     result["time_to_rmse"] = targets
     if covered["pixels"]:  # the same, with the errors over the medium's pixels alone
         targets = {}
         for target in (1e-2, 1e-3):
-            entry = {m: _reach(rows, "rmse_medium", m, target) for m in ("raycast", "volpath")}
+            entry = {m: _reach(rows, "rmse_medium", m, target, raycast_mc) for m in ("raycast", "volpath")}
             entry["ratio"] = entry["volpath"][0] / max(entry["raycast"][0], 1e-12)
             targets[f"{target:g}"] = entry
         result["time_to_rmse_medium"] = targets
     progress(coverage_line(covered))
+    if raycast_mc:
+        progress(monte_carlo_line(env_n, spp_rc))
+    result["raycast_rows"] = {"spp": spp_rc, "env_samples": env_n}
     speed_vs_error_plot(rows, put("speed_vs_error.png"))
 
     # 3. multiple scattering left out
@@ -373,6 +383,12 @@ def coverage_line(covered: dict) -> str:
             "medium's pixels alone")
 
 
+def monte_carlo_line(env_samples: int, spp: int) -> str:
+    return (f"raycast's rows hold the Monte Carlo noise of the environment's single scattering (env_samples="
+            f"{env_samples}, {spp} spp, against the reference's own): their error falls as 1/sqrt(time), and "
+            "not with f alone; its times to an RMSE are extrapolated as Monte Carlo")
+
+
 def format_table(result: dict) -> str:
     lines = [f"{'method':8s} {'setting':9s} {'seconds':>8s} {'compile':>8s} {'RMSE':>9s} {'max':>9s} "
              f"{'PSNR':>7s} {'FLIP':>7s} {'RMSE(med)':>9s}"]
@@ -383,6 +399,8 @@ def format_table(result: dict) -> str:
                      f"{r['rmse']:9.2e} {r['max_abs']:9.2e} {r['psnr_db']:7.1f} {flip:>7s} {med:>9s}")
     if "medium_pixels" in result:
         lines.append(coverage_line(result["medium_pixels"]))
+    if result.get("raycast_monte_carlo"):
+        lines.append(monte_carlo_line(result["raycast_rows"]["env_samples"], result["raycast_rows"]["spp"]))
     if "environment_scattering" in result:
         e = result["environment_scattering"]
         lines.append(f"environment's single scattering (Monte Carlo, env_samples={e['env_samples']}): "
