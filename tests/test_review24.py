@@ -121,3 +121,27 @@ def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(
     for entry in (*res["time_to_rmse"].values(), *res["time_to_rmse_medium"].values()):
         seconds, how = entry["raycast"]
         assert how in ("measured", "interpolated") or "1/sqrt" in how, how
+
+
+def test_precision_gives_its_mean_errors_over_the_medium_too(tmp_path, capsys):
+    """``rcq precision fog --quick``: the fog tunnel covers 900 of the 64x64 frame's 4096 pixels (22 %).
+    Before, every mean error was over the whole frame, the background's zeros included, without saying
+    so: thin fog (1e-4) stored in 8 bits linear had a mean error of 0.25 LSB, sqrt 0.10, 16 bits 0.02.
+    Now it says the share and gives the means over the medium's pixels too: 1.15, 0.44, 0.08 LSB (in
+    sqrt.csv, fig10.csv and precision.json as mean_lsb_medium, and printed)."""
+    out = tmp_path / "p"
+    assert cli.main(["precision", "fog", "-o", str(out), "--quick"]) == 0
+    text = capsys.readouterr().out
+    res = json.loads((out / "precision.json").read_text(encoding="utf-8"))
+    share = res["medium_pixels"]["share"]
+    assert 0.15 < share < 0.3 and f"{res['medium_pixels']['pixels']} of its 4096 pixels" in text
+    with open(out / "sqrt.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["storage"] for r in rows] == ["linear 8 bits", "sqrt 8 bits", "linear 16 bits"]
+    for row, r in zip(rows, res["sqrt"]["rows"], strict=True):
+        mean, medium = float(row["mean_lsb"]), float(row["mean_lsb_medium"])
+        assert medium == r[3] and medium > 3 * mean
+        assert abs(mean - medium * share) < 1e-9 * max(mean, 1e-12) + 1e-12  # the background's error is 0
+        assert f"({medium:.2f} medium)" in text
+    for s in res["fig12_13"]:
+        assert abs(s["mean_lsb"] - s["mean_lsb_medium"] * share) <= 1e-9 + 1e-9 * s["mean_lsb"]

@@ -70,6 +70,17 @@ def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict
 
         raise OptionError(f"precision: --samples-per-voxel must lie in [0.5, 64] (got {f:g})")
     results: dict = {"scene": scene_path, "f": f, "unit": "8-bit LSB (1/255)"}
+    # the mean errors are over the whole frame, and again over the medium's pixels alone: elsewhere every
+    # setting shows the same background (error 0), which dilutes the frame's mean by the medium's share
+    from rcq.analysis.compare import medium_pixels
+
+    mask = medium_pixels(load_scene(scene_path, fog=repr(2.0**-12)))
+    results["medium_pixels"] = {"pixels": int(mask.sum()), "of": int(mask.size), "share": float(mask.mean())}
+    progress(f"mean errors: over the whole frame and ('medium') over the {int(mask.sum())} of its {mask.size} "
+             f"pixels ({100 * mask.mean():.1f} %) that the medium covers")
+
+    def on_medium(d):
+        return float(d[mask].mean()) if mask.any() else None
 
     # Fig. 10: buffer bits against error, fog at the 12-bit LSB.
     fog = 2.0**-12
@@ -79,16 +90,17 @@ def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict
     rows, curves = [], {}
     for comp in ("front_to_back", "back_to_front"):
         ref = _render(scene_path, fog, samples_per_voxel=f, compositing=comp)
-        mx, mean = [], []
+        mx, mean, mean_medium = [], [], []
         for b in buffer_bits:
             img = _render(scene_path, fog, samples_per_voxel=f, compositing=comp, accumulation_bits=b)
             err = np.abs(img - ref) / LSB
             mx.append(float(err.max()))
             mean.append(float(err.mean()))
-            rows.append([comp, b, mx[-1], mean[-1]])
-        curves[comp] = {"bits": buffer_bits, "max": mx, "mean": mean}
+            mean_medium.append(on_medium(err))
+            rows.append([comp, b, mx[-1], mean[-1], mean_medium[-1]])
+        curves[comp] = {"bits": buffer_bits, "max": mx, "mean": mean, "mean_medium": mean_medium}
         progress(f"fig. 10 ({comp}): buffer 8..24 bits, max error {mx[0]:.1f} -> {mx[-1]:.3f} LSB")
-    _save_csv(put("fig10.csv"), ["compositing", "bits", "max_lsb", "mean_lsb"], rows)
+    _save_csv(put("fig10.csv"), ["compositing", "bits", "max_lsb", "mean_lsb", "mean_lsb_medium"], rows)
     error_vs_bits_plot(curves, put("fig10_error_vs_bits.png"))
     # From which bit count on the maximum error stays within 1 LSB (it is not monotonic: 11 bits can be
     # worse than 10), None where the last is not.
@@ -116,7 +128,8 @@ def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict
         d = np.abs(img - ref)
         imgs.append(img)
         diffs.append(d / LSB)  # in 8-bit LSBs, drawn with a colour bar
-        stats.append({"bits": b, "max_lsb": float(d.max() / LSB), "mean_lsb": float(d.mean() / LSB)})
+        stats.append({"bits": b, "max_lsb": float(d.max() / LSB), "mean_lsb": float(d.mean() / LSB),
+                      "mean_lsb_medium": on_medium(d / LSB)})
     image_strip(imgs + diffs, [f"buffer {b} bits" for b in sizes] + [f"|diff| against float, {b} bits"
                                                                        for b in sizes],
                 put("fig12_13_buffers.png"), columns=len(sizes),
@@ -134,11 +147,12 @@ def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict
         img = _render(scene_path, thin, order="pre", samples_per_voxel=f, storage_bits=m, alpha_encoding=enc)
         d = np.abs(img - ref) / LSB
         sq_imgs.append(img)
-        sq_rows.append([label, float(d.max()), float(d.mean())])
-    _save_csv(put("sqrt.csv"), ["storage", "max_lsb", "mean_lsb"], sq_rows)
+        sq_rows.append([label, float(d.max()), float(d.mean()), on_medium(d)])
+    _save_csv(put("sqrt.csv"), ["storage", "max_lsb", "mean_lsb", "mean_lsb_medium"], sq_rows)
     image_strip(sq_imgs, ["float storage"] + [r[0] for r in sq_rows], put("sqrt_encoding.png"))
     results["sqrt"] = {"fog_opacity": thin, "rows": sq_rows}
-    progress("sqrt encoding: " + ", ".join(f"{r[0]}: {r[2]:.2f}" for r in sq_rows) + " LSB mean error")
+    progress("sqrt encoding: " + ", ".join(f"{r[0]}: {r[2]:.2f}" + ("" if r[3] is None else f" ({r[3]:.2f} medium)")
+                                           for r in sq_rows) + " LSB mean error")
 
     with io.atomic_path(put("precision.json"), ".json") as tmp, \
              open(tmp, "w", encoding="utf-8") as fh:
