@@ -145,3 +145,20 @@ def test_precision_gives_its_mean_errors_over_the_medium_too(tmp_path, capsys):
         assert f"({medium:.2f} medium)" in text
     for s in res["fig12_13"]:
         assert abs(s["mean_lsb"] - s["mean_lsb_medium"] * share) <= 1e-9 + 1e-9 * s["mean_lsb"]
+
+
+def test_compare_json_is_json_where_raycast_matches_its_reference_exactly(tmp_path):
+    """``rcq compare slab.xml --quick`` on the user's absorbing homogeneous cube: raycast is exact at every
+    f, so its rows' PSNR is infinite. Before, compare.json held ``"psnr_db": Infinity`` (4 times), which is
+    not JSON: JavaScript's JSON.parse (node) refused the file at line 66, as strict readers do. Now
+    non-finite numbers are written as null (the printed table still says inf)."""
+    out = tmp_path / "out"
+    assert cli.main(["compare", _slab(tmp_path), "-o", str(out), "--quick", "-q", "--res", "24"]) == 0
+
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+
+    res = json.loads((out / "compare.json").read_text(encoding="utf-8"), parse_constant=refuse)
+    raycast = [r for r in res["rows"] if r["method"] == "raycast"]
+    assert raycast and all(r["rmse"] == 0 and r["psnr_db"] is None for r in raycast)
+    assert all(isinstance(r["psnr_db"], float) for r in res["rows"] if r["method"] == "volpath")

@@ -363,7 +363,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
 
     bar.close()
     with io.atomic_path(put("compare.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(result, fh, indent=2)
+        json.dump(json_safe(result), fh, indent=2, allow_nan=False)
     cols = ["method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip",
             "rmse_medium", "mean_abs_medium"]
     with io.atomic_path(put("compare.csv"), ".csv") as tmp, \
@@ -387,6 +387,19 @@ def monte_carlo_line(env_samples: int, spp: int) -> str:
     return (f"raycast's rows hold the Monte Carlo noise of the environment's single scattering (env_samples="
             f"{env_samples}, {spp} spp, against the reference's own): their error falls as 1/sqrt(time), and "
             "not with f alone; its times to an RMSE are extrapolated as Monte Carlo")
+
+
+def json_safe(value):
+    """``value`` with every non-finite float (a PSNR of an exact match, a target never reached) as None:
+    Python's json writes them as Infinity and NaN, which are not JSON (RFC 8259; JavaScript's JSON.parse
+    and most readers other than Python's refuse the file)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
 
 
 def format_table(result: dict) -> str:
