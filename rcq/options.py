@@ -328,6 +328,11 @@ class RaycastOptions:
         """Every option's value, by name (a copy)."""
         return dict(self._values)
 
+    @property
+    def given(self) -> dict:
+        """The options given by name (in the XML or to the constructor), by name: the others are defaults."""
+        return {k: self._values[k] for k in sorted(self._given)}
+
     def with_(self, **changes) -> "RaycastOptions":
         """A copy with ``changes`` (XML names), validated as XML is. A new
         ``tf`` drops the ``tf_*`` values given for the previous one."""

@@ -162,3 +162,31 @@ def test_compare_json_is_json_where_raycast_matches_its_reference_exactly(tmp_pa
     raycast = [r for r in res["rows"] if r["method"] == "raycast"]
     assert raycast and all(r["rmse"] == 0 and r["psnr_db"] is None for r in raycast)
     assert all(isinstance(r["psnr_db"], float) for r in res["rows"] if r["method"] == "volpath")
+
+
+def test_compare_checks_the_scenes_own_raycast_options(tmp_path, capsys):
+    """A user's absorb scene whose XML sets ``<integrator type="raycast"><boolean name="opacity_correction"
+    value="false"/><float name="samples_per_voxel" value="4"/></integrator>`` (the README's wrong ray caster,
+    written into the scene). ``rcq compare mine.xml --quick --res 24``: before, PASS (exit 0): the agreement
+    rendered a default raycast at f = 16 and the scene's options were dropped without a word; the same
+    options given as ``--raycast`` fail. Now the scene's options are checked, and named: FAIL, exit 1,
+    p(pixel) 4.9e-17. A scene that sets only samples_per_voxel = 1 still agrees (p(pixel) 0.52)."""
+    import shutil
+
+    from tests.conftest import scene_path
+
+    (tmp_path / "data").mkdir()
+    shutil.copy(scene_path("data/absorb.vol"), tmp_path / "data" / "absorb.vol")
+    text = open(scene_path("absorb.xml"), encoding="utf-8").read()
+    own = ('<integrator type="raycast" id="integrator"><boolean name="opacity_correction" value="false"/>'
+           '<float name="samples_per_voxel" value="4"/></integrator>')
+    assert '<integrator type="$integrator" id="integrator"/>' in text
+    (tmp_path / "mine.xml").write_text(text.replace('<integrator type="$integrator" id="integrator"/>', own),
+                                       encoding="utf-8")
+    out = tmp_path / "out"
+    assert cli.main(["compare", str(tmp_path / "mine.xml"), "-o", str(out), "--quick", "--res", "24"]) == 1
+    text_out = capsys.readouterr().out
+    assert "opacity_correction=False, samples_per_voxel=4.0" in text_out and "from the scene" in text_out
+    res = json.loads((out / "compare.json").read_text(encoding="utf-8"))
+    assert res["scene_raycast_options"] == {"opacity_correction": False, "samples_per_voxel": 4.0}
+    assert not res["agreement"]["passed"]

@@ -1,6 +1,7 @@
 r"""``rcq compare``: raycast against Mitsuba's volpath, statistically and in speed.
 
-1. **Agreement.** ``raycast`` at a high rate (f = 16) and ``volpath`` each
+1. **Agreement.** The scene's own ``raycast`` (the options its XML gives, ``--raycast`` on top; at a high
+   rate, f = 16, and without early termination where it sets neither) and ``volpath`` each
    render independent batches; :func:`rcq.analysis.stats.agreement` tests
    that they share their expectation (per-pixel Welch t with a Šidák
    correction, sum of t², image mean). Writes ``t_image.png``.
@@ -230,8 +231,13 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     defines = {k: str(v) for k, v in (defines or {}).items()}
     scene = load_scene_with(scene_path, defines, size=res)  # the film set directly where no res default
     _check_comparable(scene)
-    probe = mi.load_dict({"type": "raycast", "samples_per_voxel": 16.0, "termination": 0.0,
-                          **(raycast_options or {})})
+    # the agreement checks the scene's own raycast (its XML options; f = 16 and no early termination where
+    # it sets neither), with --raycast on top
+    own = getattr(scene.integrator(), "renderer", None)
+    own = own.options.given if own is not None else {}
+    checked = {"samples_per_voxel": 16.0, "termination": 0.0, **own, **(raycast_options or {})}
+    probe = mi.load_dict({"type": "raycast"})
+    probe.renderer.options = probe.renderer.options.with_(**checked)
     grids = probe.renderer.grids(scene)  # several volumes: the first is the offsets' check's
     grid = grids[0]
     albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
@@ -259,14 +265,17 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
     result["raycast_options"] = raycast_options or {}
-    opts_text = raycast_options or "f=16"
+    result["scene_raycast_options"] = own
+    opts_text = ", ".join(f"{k}={v!r}" for k, v in probe.renderer.options.given.items())
+    if own:
+        opts_text += f"; from the scene: {', '.join(own)}"
     progress(f"agreement raycast ({opts_text}) vs volpath (max_depth={max_depth}, {B_vp}x{spp_vp} spp): "
              f"{verdict}")
     result["offsets"] = offset_check(scene, grid, rc, vp, floor)
     progress(describe_offsets(result["offsets"]))
     if scattering and scene.environment() is not None and probe.renderer.options.env_samples > 0:
-        no_env = mi.load_dict({"type": "raycast", "samples_per_voxel": 16.0, "termination": 0.0,
-                               **(raycast_options or {}), "env_samples": 0})
+        no_env = mi.load_dict({"type": "raycast"})
+        no_env.renderer.options = probe.renderer.options.with_(env_samples=0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "env_samples=0 leaves the term out": that is the point here
             without = render_batches(scene, no_env, batches=2, spp=32, seed0=0)
