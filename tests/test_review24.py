@@ -190,3 +190,56 @@ def test_compare_checks_the_scenes_own_raycast_options(tmp_path, capsys):
     res = json.loads((out / "compare.json").read_text(encoding="utf-8"))
     assert res["scene_raycast_options"] == {"opacity_correction": False, "samples_per_voxel": 4.0}
     assert not res["agreement"]["passed"]
+
+
+TWO_MEDIA = """<scene version="3.0.0">
+    <integrator type="volpath"/>
+    <sensor type="orthographic">
+        <transform name="to_world"><scale value="0.012, 0.012, 1"/>
+            <lookat origin="0.5, 0.5, 3" target="0.5, 0.5, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="16"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="16"/>
+            <rfilter type="box"/></film>
+    </sensor>
+    <emitter type="constant"><rgb name="radiance" value="1, 1, 1"/></emitter>
+    <shape type="cube">
+        <bsdf type="null"/>
+        <transform name="to_world"><scale value="0.01"/><translate x="0.5" y="0.5"/></transform>
+        <medium type="homogeneous" name="interior"><float name="albedo" value="0"/>
+            <float name="sigma_t" value="50"/></medium>
+    </shape>
+    <shape type="cube">
+        <bsdf type="null"/>
+        <transform name="to_world"><translate x="-3"/></transform>
+        <medium type="homogeneous" name="interior"><float name="albedo" value="0"/>
+            <float name="sigma_t" value="0.5"/></medium>
+    </shape>
+</scene>
+"""
+
+
+def test_compare_predicts_volpaths_offsets_for_every_medium(tmp_path, capsys):
+    """A user's scene of two media: a tiny dense cube (half-size 0.01, sigma_t 50), which fills the
+    orthographic view, and a unit cube out of view, which Mitsuba lists first. ``rcq compare two.xml
+    --quick --res 16``. Before, volpath's offsets were predicted for the first medium alone: image-mean
+    bias +0.00e+00 and no warning, where the tiny cube's own prediction is +2.2e-3, 1.4 of the test's
+    standard errors. Now the shifts of every medium add up: +2.2e-3 and the WARNING that the scene is small
+    enough for volpath's offsets to show."""
+    from rcq.analysis import offsets
+    from rcq.io.scene import load_scene_with
+
+    path = tmp_path / "two.xml"
+    path.write_text(TWO_MEDIA, encoding="utf-8")
+    import mitsuba as mi
+
+    scene = load_scene_with(str(path), {}, size=16)
+    grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+    assert len(grids) == 2 and grids[0].shape.bbox().min[0] < -1  # the unit cube first
+    image = np.ones((16, 16))
+    assert offsets.predicted_offset_bias(scene, grids[0], image).mean() == 0.0
+    out = tmp_path / "out"
+    cli.main(["compare", str(path), "-o", str(out), "--quick", "-q", "--res", "16"])
+    text = capsys.readouterr().out
+    res = json.loads((out / "compare.json").read_text(encoding="utf-8"))
+    assert res["offsets"]["predicted_mean"] > 1e-3 and res["offsets"]["warn"]
+    assert "WARNING: volpath's ray offsets" in text

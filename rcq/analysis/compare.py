@@ -238,8 +238,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     checked = {"samples_per_voxel": 16.0, "termination": 0.0, **own, **(raycast_options or {})}
     probe = mi.load_dict({"type": "raycast"})
     probe.renderer.options = probe.renderer.options.with_(**checked)
-    grids = probe.renderer.grids(scene)  # several volumes: the first is the offsets' check's
-    grid = grids[0]
+    grids = probe.renderer.grids(scene)  # several volumes: the offsets' check takes them all
     albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
@@ -271,7 +270,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         opts_text += f"; from the scene: {', '.join(own)}"
     progress(f"agreement raycast ({opts_text}) vs volpath (max_depth={max_depth}, {B_vp}x{spp_vp} spp): "
              f"{verdict}")
-    result["offsets"] = offset_check(scene, grid, rc, vp, floor)
+    result["offsets"] = offset_check(scene, grids, rc, vp, floor)  # every medium's offsets
     progress(describe_offsets(result["offsets"]))
     if scattering and scene.environment() is not None and probe.renderer.options.env_samples > 0:
         no_env = mi.load_dict({"type": "raycast"})

@@ -148,18 +148,20 @@ def pixel_rays(scene, sensor: int = 0):
     return np.array(ray.o, dtype=np.float64).T, np.array(ray.d, dtype=np.float64).T, (H, W)
 
 
-def predicted_offset_bias(scene, grid: Grid, image: np.ndarray) -> np.ndarray:
+def predicted_offset_bias(scene, grid, image: np.ndarray) -> np.ndarray:
     """volpath minus the exact image (H, W), predicted from the offsets: :math:`L\\,(e^{-\\Delta\\tau}-1)`
-    with L the exact (``raycast``) image's channel mean; for albedo > 0 the magnitude is an estimate."""
+    with L the exact (``raycast``) image's channel mean; for albedo > 0 the magnitude is an estimate.
+    ``grid``: a Grid, or a list of them (every medium of the scene: their shifts add up)."""
     o, d, (H, W) = pixel_rays(scene)
-    dtau = offset_optical_depth(scene, grid, o, d).reshape(H, W)
+    grids = grid if isinstance(grid, (list, tuple)) else [grid]  # several media: their shifts add up
+    dtau = sum(offset_optical_depth(scene, g, o, d) for g in grids).reshape(H, W)
     L = np.asarray(image, dtype=np.float64)
     if L.ndim == 3:
         L = L[..., :3].mean(axis=-1)
     return L * np.expm1(-dtau)
 
 
-def offset_check(scene, grid: Grid, rc: np.ndarray, vp: np.ndarray, floor: float = 0.0) -> dict:
+def offset_check(scene, grid, rc: np.ndarray, vp: np.ndarray, floor: float = 0.0) -> dict:
     """The offsets' predicted bias against the resolution of ``rcq compare``'s test.
 
     ``rc``, ``vp``: the batch stacks (B, H, W, C) of the agreement test. The
