@@ -243,3 +243,19 @@ def test_compare_predicts_volpaths_offsets_for_every_medium(tmp_path, capsys):
     res = json.loads((out / "compare.json").read_text(encoding="utf-8"))
     assert res["offsets"]["predicted_mean"] > 1e-3 and res["offsets"]["warn"]
     assert "WARNING: volpath's ray offsets" in text
+
+
+def test_compare_refuses_a_view_without_a_medium(tmp_path, capsys):
+    """A user's scene whose cube was moved out of the view (``<scale value="0.01"/><translate x="50"
+    y="50"/>``, read in order: the cube at (50, 50), not at (0.5, 0.5)). ``rcq compare away.xml --quick
+    --res 16``: before, it rendered for 5 s and printed 'PASS: raycast and volpath agree', a test on the
+    background alone (the medium covers 0 of the 256 pixels). Now exit 2 before anything is rendered or
+    written: 'the camera sees no medium', with what to change."""
+    path = tmp_path / "away.xml"
+    path.write_text(TWO_MEDIA.replace('<translate x="0.5" y="0.5"/>', '<translate x="50" y="50"/>'),
+                    encoding="utf-8")
+    out = tmp_path / "out"
+    assert cli.main(["compare", str(path), "-o", str(out), "--quick", "-q", "--res", "16"]) == 2
+    err = capsys.readouterr().err
+    assert "compare: the camera sees no medium" in err and "16x16" in err and "to_world" in err
+    assert not out.exists()

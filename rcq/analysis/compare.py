@@ -239,6 +239,12 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     probe = mi.load_dict({"type": "raycast"})
     probe.renderer.options = probe.renderer.options.with_(**checked)
     grids = probe.renderer.grids(scene)  # several volumes: the offsets' check takes them all
+    mask = medium_pixels(scene)
+    if not mask.any():  # a test on the background alone would pass whatever raycast does
+        W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
+        raise OptionError(f"compare: the camera sees no medium: none of the {W}x{H} film's pixels' rays meet a "
+                          "shape with an interior medium (before any other surface); point the sensor's "
+                          "to_world at the medium, or move its shape into the view")
     albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
@@ -300,7 +306,6 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
             tick()
         return refs[(spp, f)]
 
-    mask = medium_pixels(scene)
     covered = {"pixels": int(mask.sum()), "of": int(mask.size), "share": float(mask.mean()),
                "width": int(mask.shape[1]), "height": int(mask.shape[0])}
     result["medium_pixels"] = covered
