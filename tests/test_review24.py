@@ -259,3 +259,17 @@ def test_compare_refuses_a_view_without_a_medium(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "compare: the camera sees no medium" in err and "16x16" in err and "to_world" in err
     assert not out.exists()
+
+
+def test_a_coloured_homogeneous_extinction_is_refused_with_what_to_write(tmp_path, capsys):
+    """A user's homogeneous medium with ``<rgb name="sigma_t" value="0.3, 0.6, 0.9"/>`` (as Mitsuba's
+    examples write it), ``rcq compare``/``rcq render``: before, 'needs one finite 'sigma_t' value (got
+    [0.30000001192092896, 0.6000000238418579, 0.8999999761581421]); the ray caster needs a scalar
+    extinction', with no word of what to write. Now the values as given (0.3, 0.6, 0.9) and the fix: a
+    <float>, or an <rgb> of equal values (with 'scale' above 1)."""
+    xml = SLAB.replace('<rgb name="sigma_t" value="0.5, 0.5, 0.5"/>', '<rgb name="sigma_t" value="0.3, 0.6, 0.9"/>')
+    path = tmp_path / "rgb.xml"
+    path.write_text(xml.format(integrator="raycast", distance=12, width=16, height=16), encoding="utf-8")
+    assert cli.main(["render", str(path), "-o", str(tmp_path / "x.exr"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "(got [0.3, 0.6, 0.9])" in err and '<float name="sigma_t"' in err and "<rgb> of equal values" in err

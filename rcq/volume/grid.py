@@ -309,8 +309,12 @@ def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     if sigma.size > 1 and np.all(sigma == sigma[0]):  # a grey <rgb name="sigma_t" value="0.8"/>: one value
         sigma = sigma[:1]
     if sigma.size != 1 or not np.isfinite(sigma[0]):
-        raise SceneError(f"a homogeneous medium needs one finite 'sigma_t' value (got {sigma.tolist()}); "
-                         "the ray caster needs a scalar extinction")
+        who = f" (shape {shape.id()!r})" if shape.id() else ""
+        fix = ("; give one extinction for every channel: <float name=\"sigma_t\" value=\"...\"/>, or an <rgb> "
+               "of equal values (with 'scale' for values above 1)") if sigma.size > 1 else ""
+        got = [float(f"{v:.6g}") for v in sigma]
+        raise SceneError(f"a homogeneous medium needs one finite 'sigma_t' value (got {got}){who}; "
+                         f"the ray caster needs a scalar extinction{fix}")
     box = shape.bbox()
     lo, hi = np.array(box.min, dtype=np.float64), np.array(box.max, dtype=np.float64)
     extent = np.where(hi > lo, hi - lo, 1.0)
