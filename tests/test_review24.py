@@ -273,3 +273,16 @@ def test_a_coloured_homogeneous_extinction_is_refused_with_what_to_write(tmp_pat
     assert cli.main(["render", str(path), "-o", str(tmp_path / "x.exr"), "-q"]) == 2
     err = capsys.readouterr().err
     assert "(got [0.3, 0.6, 0.9])" in err and '<float name="sigma_t"' in err and "<rgb> of equal values" in err
+
+
+def test_sweep_of_raycast_options_on_a_volpath_scene_says_what_to_write(tmp_path, capsys):
+    """A user's scene with ``<integrator type="volpath">``: ``rcq sweep slab.xml --param
+    samples_per_voxel=1,4 --spp 4``. Before: "sweep: ['samples_per_voxel'] are raycast options but the
+    scene's integrator is not raycast", naming neither the integrator nor a fix. Now it names it
+    (VolumetricPathIntegrator) and says to write <integrator type="raycast"/>; exit 2, nothing written."""
+    out = tmp_path / "sw"
+    assert cli.main(["sweep", _slab(tmp_path), "--param", "samples_per_voxel=1,4", "-o", str(out),
+                     "--spp", "4", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "(VolumetricPathIntegrator)" in err and '<integrator type="raycast"/>' in err
+    assert not out.exists()

@@ -102,6 +102,13 @@ def _split(config: dict, defines: dict) -> tuple[dict, dict]:
     return scene_defs, opts
 
 
+def _not_raycast(opts, scene) -> OptionError:
+    """A raycast option swept on a scene that another integrator renders: what it is, and what to write."""
+    return OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator is not raycast "
+                       f"({scene.integrator().class_name()}): write <integrator type=\"raycast\"/> in the scene "
+                       "(or sweep that integrator's own parameters through <default>s)")
+
+
 def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = None):
     """The scene loaded with ``scene_defs`` (kept loaded in this process, :func:`rcq.analysis.distribute.cached`),
     its raycast options those it was loaded with and ``opts``: a render depends on its own settings only,
@@ -120,8 +127,7 @@ def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = N
     files = distribute.stamp([scene_path, *scene_files(scene_path, scene_defs)])
     scene, renderer, loaded = distribute.cached(("sweep", files, tuple(sorted(scene_defs.items()))), load)
     if opts and renderer is None:
-        raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator "
-                          "is not raycast")
+        raise _not_raycast(opts, scene)
     if renderer is not None:
         renderer.options = loaded.with_(**opts) if opts else loaded
     return scene
@@ -175,6 +181,8 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> Non
             scene = load_scene_with(scene_path, scene_defs)
             check_scene(scene, spp)
             renderer = getattr(scene.integrator(), "renderer", None)
+            if opts and renderer is None:
+                raise _not_raycast(opts, scene)
             size = tuple(int(v) for v in scene.sensors()[0].film().crop_size()) if scene.sensors() else None
             seen.append((scene_defs, renderer, size))
             del scene
