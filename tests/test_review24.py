@@ -286,3 +286,31 @@ def test_sweep_of_raycast_options_on_a_volpath_scene_says_what_to_write(tmp_path
     err = capsys.readouterr().err
     assert "(VolumetricPathIntegrator)" in err and '<integrator type="raycast"/>' in err
     assert not out.exists()
+
+
+def test_compares_speed_rows_render_the_scenes_own_raycast(tmp_path, capsys):
+    """A user's absorb scene whose XML sets ``<string name="data_format" value="uint8"/>`` on its raycast.
+    ``rcq compare u8.xml --quick --res 24``. Before, the speed rows and their reference rendered raycast's
+    defaults (float32 data): f = 0.5 RMSE 4.3e-5, and 'reference (raycast f=64) against exact float64:
+    RMSE 4.1e-08', nothing of the user's uint8 grid. Now the rows are the scene's raycast at each f (f = 0.5
+    1.7e-4), said so, and the reference against exact shows what uint8 costs: 7.6e-4. The volpath rows keep
+    the default raycast at f = 16 as their reference (the physical integral)."""
+    import shutil
+
+    from tests.conftest import scene_path
+
+    (tmp_path / "data").mkdir()
+    shutil.copy(scene_path("data/absorb.vol"), tmp_path / "data" / "absorb.vol")
+    text = open(scene_path("absorb.xml"), encoding="utf-8").read()
+    own = ('<integrator type="raycast" id="integrator"><string name="data_format" value="uint8"/>'
+           '</integrator>')
+    (tmp_path / "u8.xml").write_text(text.replace('<integrator type="$integrator" id="integrator"/>', own),
+                                     encoding="utf-8")
+    out = tmp_path / "out"
+    assert cli.main(["compare", str(tmp_path / "u8.xml"), "-o", str(out), "--quick", "--res", "24"]) == 0
+    printed = capsys.readouterr().out
+    assert "raycast's rows: the scene's options (data_format='uint8')" in printed
+    res = json.loads((out / "compare.json").read_text(encoding="utf-8"))
+    assert res["reference_vs_exact"]["rmse"] > 1e-4  # uint8's quantisation, not float32's 4e-8
+    volpath = [r for r in res["rows"] if r["method"] == "volpath"]
+    assert volpath and all(r["rmse"] > 1e-3 for r in volpath)

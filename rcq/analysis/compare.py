@@ -9,7 +9,7 @@ r"""``rcq compare``: raycast against Mitsuba's volpath, statistically and in spe
    Mitsuba 3.9.1: ``max_depth`` counts real scatterings and non-null surface
    interactions; null-BSDF boundaries do not count), which is what the ray
    caster models; for albedo 0 any depth gives the same image.
-2. **Speed against error.** ``raycast`` over a sweep of f and ``volpath`` over
+2. **Speed against error.** The scene's ``raycast`` (its XML options) over a sweep of f and ``volpath`` over
    a sweep of spp, each timed after a warm-up render (compilation reported
    separately), each against a reference with the *same* pixel samples (the
    same sampler, seed and spp give the same camera rays): ``raycast`` at
@@ -179,8 +179,12 @@ def _timed(scene, integrator, spp, seed):
     return img, sec, max(first - sec, 0.0)
 
 
-def _raycast(f, termination=0.0):
-    return mi.load_dict({"type": "raycast", "samples_per_voxel": float(f), "termination": termination})
+def _raycast(f, own=None):
+    """raycast at f without early termination, with ``own`` (the scene's XML options) but its f."""
+    integrator = mi.load_dict({"type": "raycast"})
+    integrator.renderer.options = integrator.renderer.options.with_(
+        **{"termination": 0.0, **(own or {}), "samples_per_voxel": float(f)})
+    return integrator
 
 
 def time_to_reach(points, target: float, rates=None, monte_carlo: bool = True):
@@ -297,26 +301,30 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     spp_rc = 4
     refs = {}
 
-    def reference(spp, f=64.0):
+    def reference(spp, f=64.0, mine=True):
         # raycast's own error at f = 16 is already below 1e-7 RMSE (and at 64
         # below 1e-7 of exact): f = 16 serves the volpath rows, whose error
-        # is 1e-3 and more, at a quarter of the cost.
-        if (spp, f) not in refs:
-            refs[(spp, f)] = render(scene, integrator=_raycast(f), spp=spp, seed=0)
+        # is 1e-3 and more, at a quarter of the cost. The raycast rows' reference has the scene's own
+        # options (``mine``); the volpath rows' raycast's defaults (the physical integral).
+        if (spp, f, mine) not in refs:
+            refs[(spp, f, mine)] = render(scene, integrator=_raycast(f, own if mine else None), spp=spp, seed=0)
             tick()
-        return refs[(spp, f)]
+        return refs[(spp, f, mine)]
 
     covered = {"pixels": int(mask.sum()), "of": int(mask.size), "share": float(mask.mean()),
                "width": int(mask.shape[1]), "height": int(mask.shape[0])}
     result["medium_pixels"] = covered
     # with the environment's single scattering sampled (env_samples > 0), raycast's rows hold its Monte Carlo
     # noise at spp_rc against the reference's: not a discretisation error that falls with f
-    env_n = _raycast(1.0).renderer.options.env_samples
+    env_n = _raycast(1.0, own).renderer.options.env_samples
     raycast_mc = bool(scattering and scene.environment() is not None and env_n > 0)
     result["raycast_monte_carlo"] = raycast_mc
+    if own:
+        progress(f"raycast's rows: the scene's options ({', '.join(f'{k}={v!r}' for k, v in own.items())}) at "
+                 "each f, against the same at f=64")
     rows = []
     for f in f_sweep:
-        img, sec, comp = _timed(scene, _raycast(f), spp_rc, 0)
+        img, sec, comp = _timed(scene, _raycast(f, own), spp_rc, 0)
         bar.update(2)
         rows.append({"method": "raycast", "setting": f"f={f:g}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp_rc)), **medium_metrics(img, reference(spp_rc), mask)})
@@ -325,7 +333,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         img, sec, comp = _timed(scene, volpath, spp, 0)
         bar.update(2)
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
-                     **metrics(img, reference(spp, 16.0)), **medium_metrics(img, reference(spp, 16.0), mask)})
+                     **metrics(img, reference(spp, 16.0, False)),
+                     **medium_metrics(img, reference(spp, 16.0, False), mask)})
         progress(f"volpath spp={spp}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
     inexact = [g for g in grids if g.wrap != "clamp" or g.filter != "trilinear"]
     if not scattering and inexact:  # rcq_exact integrates clamped trilinear grids only
@@ -423,6 +432,10 @@ def format_table(result: dict) -> str:
         med = "-" if r.get("rmse_medium") is None else f"{r['rmse_medium']:.2e}"
         lines.append(f"{r['method']:8s} {r['setting']:9s} {r['seconds']:8.3f} {r['compile_s']:8.3f} "
                      f"{r['rmse']:9.2e} {r['max_abs']:9.2e} {r['psnr_db']:7.1f} {flip:>7s} {med:>9s}")
+    if result.get("scene_raycast_options"):
+        own = result["scene_raycast_options"]
+        lines.append(f"raycast's rows: the scene's options ({', '.join(f'{k}={v!r}' for k, v in own.items())}) at "
+                     "each f, against the same at f=64")
     if "medium_pixels" in result:
         lines.append(coverage_line(result["medium_pixels"]))
     if result.get("raycast_monte_carlo"):
