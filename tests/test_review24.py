@@ -314,3 +314,20 @@ def test_compares_speed_rows_render_the_scenes_own_raycast(tmp_path, capsys):
     assert res["reference_vs_exact"]["rmse"] > 1e-4  # uint8's quantisation, not float32's 4e-8
     volpath = [r for r in res["rows"] if r["method"] == "volpath"]
     assert volpath and all(r["rmse"] > 1e-3 for r in volpath)
+
+
+def test_fig10_plots_the_mean_over_the_medium(tmp_path, monkeypatch):
+    """``rcq precision fog``'s fig10_error_vs_bits.png: its dashed 'mean' curves were the frame's mean, 78 %
+    of which is background with error 0 (at 8 bits 0.65 LSB over the frame where the tunnel's own pixels
+    have about 3), labelled only 'mean'. Now the curves are the mean over the medium's pixels, labelled
+    so (the frame's mean, labelled 'over the frame', where no medium mean is known)."""
+    from rcq.analysis import plots
+
+    legends = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path, dpi=100: legends.append(
+        [t.get_text() for t in fig.axes[0].get_legend().get_texts()]))
+    curve = {"bits": [8, 9], "max": [4.0, 2.0], "mean": [0.6, 0.3], "mean_medium": [3.0, 1.5]}
+    plots.error_vs_bits_plot({"front_to_back": curve}, str(tmp_path / "a.png"))
+    plots.error_vs_bits_plot({"front_to_back": {**curve, "mean_medium": None}}, str(tmp_path / "b.png"))
+    assert legends == [["max, front_to_back", "mean over the medium, front_to_back"],
+                       ["max, front_to_back", "mean over the frame, front_to_back"]]

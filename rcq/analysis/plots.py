@@ -104,13 +104,17 @@ def contact_sheet(result, images: dict, path: str) -> None:
 
 
 def error_vs_bits_plot(curves: dict, path: str) -> None:
-    """The report's fig. 10: max and mean error (8-bit LSBs) against buffer bits."""
+    """The report's fig. 10: max and mean error (8-bit LSBs) against buffer bits; the mean over the medium's
+    pixels where ``curves`` have it (``mean_medium``), else over the frame."""
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 4))
     for name, c in curves.items():
         ax.semilogy(c["bits"], np.maximum(c["max"], 1e-6), "o-", label=f"max, {name}")
-        ax.semilogy(c["bits"], np.maximum(c["mean"], 1e-6), "s--", label=f"mean, {name}")
+        if c.get("mean_medium") and None not in c["mean_medium"]:  # the frame's mean counts the background's 0s
+            ax.semilogy(c["bits"], np.maximum(c["mean_medium"], 1e-6), "s--", label=f"mean over the medium, {name}")
+        else:
+            ax.semilogy(c["bits"], np.maximum(c["mean"], 1e-6), "s--", label=f"mean over the frame, {name}")
     ax.axhline(1.0, color="grey", lw=0.8)
     ax.annotate("1 LSB", xy=(1.0, 1.0), xycoords=("axes fraction", "data"), xytext=(-4, 3),
                 textcoords="offset points", ha="right", color="grey", fontsize=8)
