@@ -331,3 +331,28 @@ def test_fig10_plots_the_mean_over_the_medium(tmp_path, monkeypatch):
     plots.error_vs_bits_plot({"front_to_back": {**curve, "mean_medium": None}}, str(tmp_path / "b.png"))
     assert legends == [["max, front_to_back", "mean over the medium, front_to_back"],
                        ["max, front_to_back", "mean over the frame, front_to_back"]]
+
+
+def test_sweep_gives_its_mean_difference_over_the_medium_too(tmp_path):
+    """``rcq sweep sph.xml --param samples_per_voxel=2,16 --spp 2`` on a user's scattering homogeneous
+    sphere (a point light) that covers 31.5 % of its 30x40 crop window: results.csv's mean_abs_diff was
+    8.2e-4, over the whole frame, the background's zeros included, without a word. Now results.csv/.json
+    also give medium_share (0.315) and mean_abs_diff_medium, 2.6e-3 (the frame's mean over the share)."""
+    xml = SLAB.replace('<rgb name="albedo" value="0, 0, 0"/>', '<float name="albedo" value="0.5"/>')
+    xml = xml.replace('<rgb name="sigma_t" value="0.5, 0.5, 0.5"/>', '<float name="sigma_t" value="1"/>')
+    path = tmp_path / "s.xml"
+    path.write_text(xml.format(integrator="raycast", distance=8, width=24, height=16), encoding="utf-8")
+    out = tmp_path / "sw"
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # samples_per_voxel too low for a homogeneous medium's scattering
+        assert cli.main(["sweep", str(path), "--param", "samples_per_voxel=2,16", "-o", str(out), "-q"]) == 0
+    with open(out / "results.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    share = float(rows[1]["medium_share"])
+    assert 0.05 < share < 0.5
+    mean, medium = float(rows[1]["mean_abs_diff"]), float(rows[1]["mean_abs_diff_medium"])
+    assert mean > 0 and abs(mean - medium * share) < 1e-9 * mean  # the background's difference is 0
+    res = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    assert res["records"][1]["mean_abs_diff_medium"] == medium

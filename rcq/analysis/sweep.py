@@ -153,9 +153,10 @@ def _check_names(scene_path: str, names) -> None:
                           f"options: {', '.join(sorted(OPTION_NAMES))})")
 
 
-def validate(scene_path: str, params, defines: dict, spp, reference=None) -> None:
+def validate(scene_path: str, params, defines: dict, spp, reference=None) -> dict:
     """Load and check every combination (and the reference) without rendering: a bad name or value,
-    a zero sample count or film size fails here, before any file is written."""
+    a zero sample count or film size fails here, before any file is written. Returns the pixels the medium
+    covers (:func:`rcq.analysis.compare.medium_pixels`) by the scene's defines (sorted items)."""
     _check_names(scene_path, [n for n, _ in params] + list(reference or {}))
     names = [n for n, _ in params]
     twice = sorted({n for n in names if names.count(n) > 1})
@@ -173,6 +174,7 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> Non
     if reference:
         configs.append(dict(reference))
     seen = []  # (defines, renderer or None, film size) of each distinct scene
+    masks = {}  # the pixels the medium covers, by the scene's defines
     sizes = []  # the film size of each config (the reference's last)
     for config in configs:
         scene_defs, opts = _split(config, defines)
@@ -184,6 +186,10 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> Non
             if opts and renderer is None:
                 raise _not_raycast(opts, scene)
             size = tuple(int(v) for v in scene.sensors()[0].film().crop_size()) if scene.sensors() else None
+            if scene.sensors():
+                from rcq.analysis.compare import medium_pixels
+
+                masks[tuple(sorted(scene_defs.items()))] = medium_pixels(scene)
             seen.append((scene_defs, renderer, size))
             del scene
         sizes.append(size)
@@ -197,6 +203,7 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> Non
         raise OptionError(f"sweep: the reference renders at {sizes[-1][0]}x{sizes[-1][1]} pixels, the sweep at "
                           f"{', '.join(f'{w}x{h}' for w, h in other)}: errors against a reference need the same "
                           "film size (give the reference the sweep's size, or sweep the size without a reference)")
+    return masks
 
 
 #: the warm time is the median of warm renders repeated until they took this long in all (or WARM_MAX): one
@@ -301,7 +308,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         raise OptionError("sweep: give at least one --param name=v1,v2,...")
     distribute.check_flags(workers, scheduler)
     defines = {k: str(v) for k, v in (defines or {}).items()}
-    validate(scene_path, params, defines, spp, reference)
+    masks = validate(scene_path, params, defines, spp, reference)
     _claim_folder(out_dir, scene_path, fresh)
     names = [n for n, _ in params]
     combos = list(itertools.product(*(v for _, v in params)))
@@ -385,7 +392,9 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                           "written once all are done: run the same command again to resume (those stored are kept, "
                           "the others rendered)") from exc
     result.records = records
-    _add_differences(result, images, combos, out_dir)
+    _add_differences(result, images, combos, out_dir,
+                     [masks.get(tuple(sorted(_split(dict(zip(names, v, strict=True)), defines)[0].items())))
+                      for v in combos])
     _write_tables(result, out_dir)
     from rcq.analysis.plots import contact_sheet
 
@@ -399,8 +408,13 @@ def _previous(values: tuple, params) -> tuple | None:
     return None if i == 0 else (first_vals[i - 1],) + tuple(values[1:])
 
 
-def _add_differences(result: SweepResult, images: dict, combos, out_dir: str) -> None:
-    for record, values in zip(result.records, combos, strict=True):
+def _add_differences(result: SweepResult, images: dict, combos, out_dir: str, masks=None) -> None:
+    """Each record's difference to the previous value of the first parameter; the mean also over the pixels
+    the medium covers (``masks``, one per combination: elsewhere both images show the same background)."""
+    masks = masks or [None] * len(combos)
+    for record, values, mask in zip(result.records, combos, masks, strict=True):
+        if mask is not None:
+            record["medium_share"] = float(mask.mean())
         prev = _previous(values, result.params)
         record["diff_to"] = None
         if prev is None:
@@ -413,6 +427,8 @@ def _add_differences(result: SweepResult, images: dict, combos, out_dir: str) ->
         d = np.abs(io.colour(images[values]).astype(np.float64) - io.colour(images[prev]))
         record["max_abs_diff"] = float(d.max())
         record["mean_abs_diff"] = float(d.mean())
+        if mask is not None and mask.shape == d.shape[:2] and mask.any():
+            record["mean_abs_diff_medium"] = float(d[mask].mean())
         record["pixels_over_1_255"] = int(np.sum(d.max(axis=-1) > 1 / 255))
         scaled = np.clip(d * 32.0, 0, 1)  # 1/255 -> 1/8 of full scale
         if scaled.shape[2] == 1:  # a luminance film's difference: grey
@@ -426,7 +442,7 @@ def _write_tables(result: SweepResult, out_dir: str) -> None:
         json.dump(result.to_json(), fh, indent=2)
     names = [n for n, _ in result.params]
     cols = names + ["seconds", "first_s", "kept", "max_abs_diff", "mean_abs_diff", "pixels_over_1_255", "diff_to",
-                    "rmse_vs_reference", "max_abs_vs_reference"]
+                    "rmse_vs_reference", "max_abs_vs_reference", "medium_share", "mean_abs_diff_medium"]
     with io.atomic_path(os.path.join(out_dir, "results.csv"), ".csv") as tmp, \
              open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
