@@ -132,13 +132,16 @@ def metrics(img: np.ndarray, ref: np.ndarray) -> dict:
     return out
 
 
-def medium_pixels(scene, sub: int = 4, max_hits: int = 16) -> np.ndarray:
-    """The film's pixels (H, W) that some of ``sub`` x ``sub`` rays per pixel carry into a medium: rays walk
+def medium_pixels(scene, sub: int | None = None, max_hits: int = 16) -> np.ndarray:
+    """The film's pixels (H, W) that some of ``sub`` x ``sub`` rays per pixel (4, fewer for a film over
+    512 x 512 pixels) carry into a medium: rays walk
     through the scene's medium-transition shapes and stop at any other surface. Elsewhere every method
     shows the same background, so errors there are 0: a frame whose medium is small dilutes the frame's
     RMSE by the square root of the medium's share."""
     s = scene.sensors()[0]
     W, H = (int(v) for v in s.film().crop_size())
+    if sub is None:  # 4 x 4 rays a pixel, fewer for large films: at most about 2^22 rays in all
+        sub = max(1, min(4, int(math.sqrt(2**22 / max(W * H, 1)))))
     y, x = np.mgrid[0:H * sub, 0:W * sub]
     pos = mi.Point2f(((x.ravel() + 0.5) / (W * sub)).astype(np.float32),
                      ((y.ravel() + 0.5) / (H * sub)).astype(np.float32))
