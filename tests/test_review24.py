@@ -362,16 +362,16 @@ def test_medium_pixels_of_a_large_film_take_one_ray_a_pixel(tmp_path):
     """The medium's pixels (compare, precision, sweep) were first found with 4 x 4 rays a pixel: a sweep of a
     user's 1920x1080 film would have traced 33 million rays (several GB) before its first render. Now at
     most about 2^22 rays: one a pixel there (measured 0.29 s, 270 MB resident), 4 x 4 up to 512 x 512
-    (0.44 s, 318 MB); the 1920x1080 slab's share, 11.1 %, is its 64x48 film's 8.3 % at the larger
-    distance's scale."""
+    (0.44 s, 318 MB)."""
     import mitsuba as mi
 
     from rcq.analysis.compare import medium_pixels
 
-    scene = mi.load_file(_slab(tmp_path, integrator="raycast", width=1920, height=1080))
+    scene = mi.load_file(_slab(tmp_path, integrator="raycast", distance=12.3, width=1920, height=1080))
     mask = medium_pixels(scene)
     assert mask.shape == (1080, 1920) and 0.09 < mask.mean() < 0.13
-    assert np.array_equal(mask, medium_pixels(scene, sub=1))  # one ray a pixel (4 x 4 also marks the edges)
-    assert medium_pixels(scene, sub=2).sum() > mask.sum()
+    # one ray a pixel: 217156 pixels, where 4 x 4 also marks the partly covered edges (219024)
+    assert np.array_equal(mask, medium_pixels(scene, sub=1))
+    assert medium_pixels(scene, sub=4).sum() > mask.sum()
     small = mi.load_file(_slab(tmp_path, integrator="raycast", width=64, height=48))
     assert medium_pixels(small).sum() == 256  # 4 x 4 rays: every pixel the cube touches (8.3 %)
