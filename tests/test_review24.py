@@ -375,3 +375,29 @@ def test_medium_pixels_of_a_large_film_take_one_ray_a_pixel(tmp_path):
     assert medium_pixels(scene, sub=4).sum() > mask.sum()
     small = mi.load_file(_slab(tmp_path, integrator="raycast", width=64, height=48))
     assert medium_pixels(small).sum() == 256  # 4 x 4 rays: every pixel the cube touches (8.3 %)
+
+
+def test_sweep_gives_its_rmse_against_the_reference_over_the_medium_too(tmp_path, capsys):
+    """``rcq sweep s.xml --param samples_per_voxel=1,4 --reference samples_per_voxel=32`` on the user's
+    scattering cube (26 % of a 24x16 frame): rmse_vs_reference was over the whole frame only (f = 1:
+    1.33e-2, f = 4: 6.4e-3). Now also rmse_vs_reference_medium, over the medium's pixels (2.61e-2 and
+    1.25e-2: the frame's over sqrt(0.26)), in results.csv/.json and in the progress line."""
+    xml = SLAB.replace('<rgb name="albedo" value="0, 0, 0"/>', '<float name="albedo" value="0.5"/>')
+    xml = xml.replace('<rgb name="sigma_t" value="0.5, 0.5, 0.5"/>', '<float name="sigma_t" value="1"/>')
+    path = tmp_path / "s.xml"
+    path.write_text(xml.format(integrator="raycast", distance=8, width=24, height=16), encoding="utf-8")
+    out = tmp_path / "sw"
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # samples_per_voxel too low for a homogeneous medium's scattering
+        assert cli.main(["sweep", str(path), "--param", "samples_per_voxel=1,4", "--reference",
+                         "samples_per_voxel=32", "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    with open(out / "results.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    for row in rows:
+        share = float(row["medium_share"])
+        frame, medium = float(row["rmse_vs_reference"]), float(row["rmse_vs_reference_medium"])
+        assert frame > 0 and abs(medium * np.sqrt(share) / frame - 1) < 1e-9
+        assert f"({medium:.3g} over the medium's pixels)" in printed

@@ -381,6 +381,10 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
                         record["max_abs_vs_reference"] = float(d.max())
                         state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
+                        mask = masks.get(tuple(sorted(specs[i]["scene_defs"].items())))
+                        if mask is not None and mask.shape == d.shape[:2] and mask.any():
+                            record["rmse_vs_reference_medium"] = float(np.sqrt(np.mean(d[mask] ** 2)))
+                            state += f" ({record['rmse_vs_reference_medium']:.3g} over the medium's pixels)"
                     elapsed = time.perf_counter() - t_start
                     bar.update(1)
                     progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
@@ -442,7 +446,8 @@ def _write_tables(result: SweepResult, out_dir: str) -> None:
         json.dump(result.to_json(), fh, indent=2)
     names = [n for n, _ in result.params]
     cols = names + ["seconds", "first_s", "kept", "max_abs_diff", "mean_abs_diff", "pixels_over_1_255", "diff_to",
-                    "rmse_vs_reference", "max_abs_vs_reference", "medium_share", "mean_abs_diff_medium"]
+                    "rmse_vs_reference", "max_abs_vs_reference", "medium_share", "mean_abs_diff_medium",
+                    "rmse_vs_reference_medium"]
     with io.atomic_path(os.path.join(out_dir, "results.csv"), ".csv") as tmp, \
              open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
