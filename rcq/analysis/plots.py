@@ -58,11 +58,52 @@ def _save(fig, path, dpi: int = 100) -> None:
     _plt().close(fig)
 
 
-def contact_sheet(result, images: dict, path: str) -> None:
+#: the longest side of a contact sheet's picture of an image: a cell is 2.6 in at 90 dpi (234 px), so a larger
+#: image is drawn scaled down anyway; the sheet holds these, not the full-size images (review20)
+THUMBNAIL = 256
+
+
+def _block(shape) -> int:
+    return max(1, -(-max(shape[:2]) // THUMBNAIL))
+
+
+def thumbnail(img) -> np.ndarray:
+    """The contact sheet's picture of a linear image: its sRGB8, averaged over k x k blocks so that its longer
+    side is at most :data:`THUMBNAIL` (the image itself where it is that small)."""
+    from rcq.io import images as io
+
+    s = io.srgb8(img)
+    k = _block(s.shape)
+    if k == 1:
+        return s
+    h, w = -(-s.shape[0] // k), -(-s.shape[1] // k)
+    s = np.pad(s, ((0, h * k - s.shape[0]), (0, w * k - s.shape[1]), (0, 0)), mode="edge")
+    return np.round(s.reshape(h, k, w, k, 3).mean(axis=(1, 3), dtype=np.float32)).astype(np.uint8)
+
+
+def diff_thumbnail(d) -> np.ndarray:
+    """The contact sheet's map of an absolute difference ``d`` (H, W, C, linear): its largest channel in 1/255
+    (H, W) where the image is small; else that map coloured (magma, 0 to 8/255) and averaged over k x k blocks
+    as for :func:`thumbnail`, RGB uint8: as matplotlib drew a full map scaled down (colours first)."""
+    m = np.asarray(d).max(axis=-1) * 255
+    k = _block(m.shape)
+    if k == 1:
+        return m
+    rgb = _plt().get_cmap("magma")(np.clip(m / 8.0, 0.0, 1.0), bytes=True)[..., :3]
+    del m
+    h, w = -(-rgb.shape[0] // k), -(-rgb.shape[1] // k)
+    rgb = np.pad(rgb, ((0, h * k - rgb.shape[0]), (0, w * k - rgb.shape[1]), (0, 0)), mode="edge")
+    return np.round(rgb.reshape(h, k, w, k, 3).mean(axis=(1, 3), dtype=np.float32)).astype(np.uint8)
+
+
+def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) -> None:
     """All images of a sweep: columns = first parameter, rows = the others.
 
     Beneath each row of images, its differences to the previous column
-    (scaled x32, so that 1/255 shows as 1/8 of white).
+    (scaled x32, so that 1/255 shows as 1/8 of white). ``images[values]``: a
+    linear image or its :func:`thumbnail`; ``diffs[values]``: the difference
+    to the previous column as a :func:`diff_thumbnail` (None where the sizes
+    differ); without ``diffs``, computed from ``images`` (then linear).
     """
     from rcq.io import images as io
 
@@ -71,6 +112,14 @@ def contact_sheet(result, images: dict, path: str) -> None:
     others = result.params[1:]
     rows = list(itertools.product(*(v for _, v in others))) or [()]
     by_values = {tuple(r["config"][n] for n, _ in result.params): r for r in result.records}
+    if diffs is None:
+        diffs = {}
+        for rest in rows:
+            for ci in range(1, len(first_vals)):
+                a, b = images[(first_vals[ci],) + tuple(rest)], images[(first_vals[ci - 1],) + tuple(rest)]
+                diffs[(first_vals[ci],) + tuple(rest)] = None if a.shape != b.shape else \
+                    diff_thumbnail(np.abs(io.colour(a).astype(np.float64) - io.colour(b)))
+        images = {k: thumbnail(v) for k, v in images.items()}
     ncol, nrow = len(first_vals), 2 * len(rows)
     fig, axes = plt.subplots(nrow, ncol, figsize=(2.6 * ncol, 2.6 * nrow), squeeze=False)
     for ri, rest in enumerate(rows):
@@ -78,23 +127,29 @@ def contact_sheet(result, images: dict, path: str) -> None:
             values = (fv,) + tuple(rest)
             rec = by_values[values]
             ax = axes[2 * ri, ci]
-            ax.imshow(io.srgb8(images[values]))
+            pic = images[values]
+            ax.imshow(pic if pic.dtype == np.uint8 else thumbnail(pic))
             label = f"{first_name}={fv}"
             if rest:
                 label += "\n" + ", ".join(f"{n}={v}" for (n, _), v in zip(others, rest, strict=True))
             when = " (earlier run)" if rec.get("kept") else ""  # a resumed sweep's kept image: its time then
             ax.set_title(_wrap(f"{label}\n{rec['seconds']:.3f} s{when}", 26), fontsize=8)
             dax = axes[2 * ri + 1, ci]
-            prev = (first_vals[ci - 1],) + tuple(rest) if ci > 0 else None
-            if prev is not None and images[values].shape != images[prev].shape:  # a swept film size
+            d = diffs.get(values) if ci > 0 else None
+            if ci > 0 and d is None:  # a swept film size
                 dax.set_title(f"vs {first_vals[ci - 1]}: other size", fontsize=8)
-            elif prev is not None:
-                d = np.abs(io.colour(images[values]).astype(np.float64) - io.colour(images[prev]))
-                im = dax.imshow(d.max(axis=-1) * 255, cmap="magma", vmin=0, vmax=8)
+            elif d is not None:
+                im = dax.imshow(d, cmap="magma", vmin=0, vmax=8)
+                if d.ndim == 3:  # a coloured thumbnail (diff_thumbnail): the bar of the colours it was made with
+                    from matplotlib.cm import ScalarMappable
+                    from matplotlib.colors import Normalize
+
+                    im = ScalarMappable(Normalize(0, 8), "magma")
                 cb = fig.colorbar(im, ax=dax, fraction=0.046, pad=0.03)
                 cb.ax.tick_params(labelsize=7)
                 cb.set_label("|diff| (1/255)", fontsize=7)
-                dax.set_title(f"vs {first_vals[ci - 1]}: max {d.max() * 255:.3g}/255", fontsize=8)
+                peak = rec["max_abs_diff"] * 255 if "max_abs_diff" in rec else d.max()  # the full image's largest
+                dax.set_title(f"vs {first_vals[ci - 1]}: max {peak:.3g}/255", fontsize=8)
             for a in (ax, dax):
                 a.set_xticks([])
                 a.set_yticks([])

@@ -20,6 +20,10 @@ renders every combination and writes, into the output folder:
 * ``contact_sheet.png``: all images, one row per combination of the other
   parameters, one column per value of the first, differences beneath.
 
+Each image is written as it is made; the differences, errors and sheet read
+them back one at a time, the sheet drawn from thumbnails (at most 256 px a
+side): memory does not grow with the number of values.
+
 A parameter is a ``raycast`` option (``samples_per_voxel``, ``order``,
 ``interpolation``, ``shading``, ``termination``) or else one of the scene's
 ``<default>`` names. Every record holds the key of what made it
@@ -313,7 +317,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
              for c in configs]
     olds = [_stored(exr, rec) for exr, rec in paths]
     specs = [spec(c, (old or {}).get("key")) for c, old in zip(configs, olds, strict=True)]
-    images, records = {}, [None] * len(combos)
+    records = [None] * len(combos)
     ref_img = None
     try:
         with distribute.executor(workers, scheduler) as ex:
@@ -342,12 +346,12 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
                     config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
                     exr, rec_path = paths[i]
-                    if "img" not in out:
+                    img = out.pop("img", None)  # held only until written: the tables and sheet re-read each image
+                    if img is None:
                         record = records[i] = dict(old, kept=True)  # its image and times: an earlier run's
-                        img = io.read_exr(exr)
                         state = "done before, kept"
                     else:
-                        img, first, warm = out["img"], out["first"], out["warm"]
+                        first, warm = out["first"], out["warm"]
                         io.write_exr(exr, img)
                         io.write_png(os.path.join(out_dir, name + ".png"), img)
                         record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
@@ -360,12 +364,10 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         if old is not None:
                             state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} " \
                                     "changed); " + state
-                    images[combos[i]] = img
-                    if ref_img is not None:
-                        d = np.abs(io.colour(img).astype(np.float64) - io.colour(ref_img))
-                        record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
-                        record["max_abs_vs_reference"] = float(d.max())
+                    if ref_img is not None and img is not None:  # a kept image's: with the differences, below
+                        record.update(_vs_reference(img, ref_img))
                         state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
+                    del img, out
                     elapsed = time.perf_counter() - t_start
                     bar.update(1)
                     progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
@@ -377,40 +379,70 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                           "written once all are done: run the same command again to resume (those stored are kept, "
                           "the others rendered)") from exc
     result.records = records
-    _add_differences(result, images, combos, out_dir)
+    thumbs, diffs = _add_differences(result, combos, out_dir, ref_img)
+    del ref_img
     _write_tables(result, out_dir)
     from rcq.analysis.plots import contact_sheet
 
-    contact_sheet(result, images, os.path.join(out_dir, "contact_sheet.png"))
+    contact_sheet(result, thumbs, os.path.join(out_dir, "contact_sheet.png"), diffs=diffs)
     return result
 
 
-def _previous(values: tuple, params) -> tuple | None:
-    first_vals = params[0][1]
-    i = first_vals.index(values[0])
-    return None if i == 0 else (first_vals[i - 1],) + tuple(values[1:])
+def _vs_reference(img, ref_img) -> dict:
+    d = np.abs(io.colour(img).astype(np.float64) - io.colour(ref_img))
+    return {"rmse_vs_reference": float(np.sqrt(np.mean(d * d))), "max_abs_vs_reference": float(d.max())}
 
 
-def _add_differences(result: SweepResult, images: dict, combos, out_dir: str) -> None:
-    for record, values in zip(result.records, combos, strict=True):
-        prev = _previous(values, result.params)
-        record["diff_to"] = None
-        if prev is None:
-            continue
-        record["diff_to"] = config_name(dict(zip([n for n, _ in result.params], prev, strict=True)))
-        if images[values].shape != images[prev].shape:  # a swept film size: no pixel-wise difference
-            record["diff"] = f"image sizes differ ({images[values].shape[1]}x{images[values].shape[0]} " \
-                             f"against {images[prev].shape[1]}x{images[prev].shape[0]})"
-            continue
-        d = np.abs(io.colour(images[values]).astype(np.float64) - io.colour(images[prev]))
-        record["max_abs_diff"] = float(d.max())
-        record["mean_abs_diff"] = float(d.mean())
-        record["pixels_over_1_255"] = int(np.sum(d.max(axis=-1) > 1 / 255))
-        scaled = np.clip(d * 32.0, 0, 1)  # 1/255 -> 1/8 of full scale
-        if scaled.shape[2] == 1:  # a luminance film's difference: grey
-            scaled = np.repeat(scaled, 3, axis=2)
-        io.write_png(os.path.join(out_dir, "diff_" + record["name"] + ".png"),
-                     np.round(scaled * 255).astype(np.uint8), already_8bit=True)
+def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None) -> tuple[dict, dict]:
+    """Each record's difference to the previous value of the first parameter (and, for a kept image, its
+    error against ``ref_img``), its difference image written; returns the contact sheet's thumbnails and
+    difference maps. The images are read back from the folder one row of the sheet at a time, the previous
+    column's alone kept: two full-size images are held at once, however many the sweep has (review20:
+    before, every image was held until the end)."""
+    from rcq.analysis.plots import thumbnail
+
+    names = [n for n, _ in result.params]
+    by_values = dict(zip(combos, result.records, strict=True))
+    rows = list(itertools.product(*(v for _, v in result.params[1:]))) or [()]
+    thumbs, diffs = {}, {}
+    for rest in rows:
+        prev_img = None
+        for ci, fv in enumerate(result.params[0][1]):
+            values = (fv,) + tuple(rest)
+            record = by_values[values]
+            img = io.read_exr(os.path.join(out_dir, record["name"] + ".exr"))
+            thumbs[values] = thumbnail(img)
+            if ref_img is not None and "rmse_vs_reference" not in record:
+                record.update(_vs_reference(img, ref_img))
+            record["diff_to"] = None
+            if ci > 0:
+                prev = (result.params[0][1][ci - 1],) + tuple(rest)
+                record["diff_to"] = config_name(dict(zip(names, prev, strict=True)))
+                diffs[values] = _difference(record, img, prev_img, out_dir)
+            prev_img = img
+            del img
+    return thumbs, diffs
+
+
+def _difference(record: dict, img, prev_img, out_dir: str):
+    """``record``'s difference to ``prev_img`` (its numbers into the record, its image written); the contact
+    sheet's map of it (None where the sizes differ)."""
+    from rcq.analysis.plots import diff_thumbnail
+
+    if img.shape != prev_img.shape:  # a swept film size: no pixel-wise difference
+        record["diff"] = f"image sizes differ ({img.shape[1]}x{img.shape[0]} " \
+                         f"against {prev_img.shape[1]}x{prev_img.shape[0]})"
+        return None
+    d = np.abs(io.colour(img).astype(np.float64) - io.colour(prev_img))
+    record["max_abs_diff"] = float(d.max())
+    record["mean_abs_diff"] = float(d.mean())
+    record["pixels_over_1_255"] = int(np.sum(d.max(axis=-1) > 1 / 255))
+    scaled = np.clip(d * 32.0, 0, 1)  # 1/255 -> 1/8 of full scale
+    if scaled.shape[2] == 1:  # a luminance film's difference: grey
+        scaled = np.repeat(scaled, 3, axis=2)
+    io.write_png(os.path.join(out_dir, "diff_" + record["name"] + ".png"),
+                 np.round(scaled * 255).astype(np.uint8), already_8bit=True)
+    return diff_thumbnail(d)
 
 
 def _write_tables(result: SweepResult, out_dir: str) -> None:

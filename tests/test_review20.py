@@ -1,0 +1,84 @@
+"""review20: long work (sweeps, studies, orbits) run for minutes to hours on a user's own scenes and folders."""
+
+from __future__ import annotations
+
+import json
+import weakref
+
+import numpy as np
+
+from rcq import cli
+
+
+def _full_size_images_held(monkeypatch, shape_of):
+    """Count the full-size images (arrays of ``shape_of``'s (H, W)) alive whenever a sweep renders, reads an
+    image back or draws its contact sheet; returns the list of counts (one per such moment)."""
+    import rcq.analysis.plots as plots
+    import rcq.analysis.sweep as sweep
+    import rcq.io.images as images
+
+    alive, counts = set(), []
+
+    def track(arr):
+        if isinstance(arr, np.ndarray) and arr.shape[:2] == shape_of:
+            alive.add(id(arr))
+            weakref.finalize(arr, alive.discard, id(arr))
+        return arr
+
+    def counted(fn):
+        def wrapper(*a, **k):
+            counts.append(len(alive))
+            return track(fn(*a, **k))
+        return wrapper
+
+    monkeypatch.setattr(sweep, "render", counted(sweep.render))
+    monkeypatch.setattr(images, "read_exr", counted(images.read_exr))
+    monkeypatch.setattr(plots, "contact_sheet", counted(plots.contact_sheet))
+    return counts
+
+
+def test_a_sweep_of_many_values_holds_a_bounded_number_of_full_size_images(tmp_path, monkeypatch):
+    """`rcq sweep iso --param f=0.5,0.75,... -D res=1024 -o DIR`: every image was kept in memory until the
+    contact sheet at the end, so peak memory grew with the number of values. Measured peak RSS
+    (/usr/bin/time -v, 1024^2 film): before 412 MB (4 values), 756 MB (16), 1182 MB (32); after
+    352-387 MB, 357-363 MB, 369-412 MB (two runs each; the sheet's canvas grows with the columns).
+    Each image is now written when made and read back one row of the sheet at a time (its previous
+    column kept for the difference), the sheet drawn from thumbnails: the number of full-size images
+    alive at any moment does not grow with the values (here 10 values, at most 3 alive; before: 11 at
+    the contact sheet, the 10 and the reference). The records are those of before (all but the times)."""
+    counts = _full_size_images_held(monkeypatch, (20, 20))
+    values = ",".join(str(0.5 + 0.5 * i) for i in range(10))
+    out = tmp_path / "sw"
+    assert cli.main(["sweep", "iso", "--param", f"f={values}", "--reference", "f=8", "-D", "res=20", "-q",
+                     "-o", str(out)]) == 0
+    assert len(counts) >= 20 and max(counts) <= 3, counts
+    records = json.loads((out / "results.json").read_text(encoding="utf-8"))["records"]
+    assert len(records) == 10 and all("rmse_vs_reference" in r for r in records)
+    assert all(r["max_abs_diff"] >= 0 for r in records[1:]) and records[0]["diff_to"] is None
+    # A resumed run (every image kept, read back from the folder) holds no more.
+    counts.clear()
+    assert cli.main(["sweep", "iso", "--param", f"f={values}", "--reference", "f=8", "-D", "res=20", "-q",
+                     "-o", str(out)]) == 0
+    assert max(counts) <= 3, counts
+    again = json.loads((out / "results.json").read_text(encoding="utf-8"))["records"]
+    keep = ("rmse_vs_reference", "max_abs_diff", "mean_abs_diff", "pixels_over_1_255", "diff_to")
+    assert [{k: r.get(k) for k in keep} for r in again] == [{k: r.get(k) for k in keep} for r in records]
+
+
+def test_the_contact_sheet_of_a_large_image_is_drawn_from_thumbnails():
+    """The sheet's pictures of a 1000 x 600 image: at most 256 px on a side (a cell is 234 px at 90 dpi), the
+    average of the full image's sRGB (a flat image stays that colour); a difference map's thumbnail keeps
+    the colours matplotlib drew from the full map."""
+    from rcq.analysis import plots
+    from rcq.io import images as io
+
+    img = np.full((600, 1000, 3), 0.25, np.float32)
+    t = plots.thumbnail(img)
+    assert t.dtype == np.uint8 and max(t.shape[:2]) <= 256 and t.shape[2] == 3
+    assert np.all(t == io.srgb8(img[:1, :1])[0, 0])
+    small = np.random.default_rng(0).uniform(0, 1, (24, 30, 3)).astype(np.float32)
+    assert np.array_equal(plots.thumbnail(small), io.srgb8(small))  # small images: unchanged
+    d = plots.diff_thumbnail(np.full((600, 1000, 3), 8 / 255))
+    assert d.shape[2] == 3 and max(d.shape[:2]) <= 256
+    top = np.array(plots._plt().get_cmap("magma")(1.0, bytes=True)[:3])
+    assert np.all(np.abs(d.astype(int) - top) <= 1)
