@@ -82,3 +82,43 @@ def test_the_contact_sheet_of_a_large_image_is_drawn_from_thumbnails():
     assert d.shape[2] == 3 and max(d.shape[:2]) <= 256
     top = np.array(plots._plt().get_cmap("magma")(1.0, bytes=True)[:3])
     assert np.all(np.abs(d.astype(int) - top) <= 1)
+
+
+def test_the_contact_sheet_of_very_many_values_shows_an_evenly_spaced_choice(tmp_path, monkeypatch):
+    """`rcq sweep iso --param f=0.5,0.6,...(290 values) -D res=4`: the contact sheet had one column per value,
+    67860 x 468 px, drawn in 25 s with 560 MB more memory (peak RSS 758 MB, for 4 x 4 px images); a grid of
+    many values by many grew the same way in both directions. Now at most 16 columns and 8 rows of images,
+    evenly spaced, the first and last among them, the sheet saying which are shown: 3744 x 468 px, 1.5 s,
+    24 MB more (peak RSS 221 MB). Each difference panel is against the previous value swept (the record's),
+    not the previous column shown."""
+    from rcq.analysis import plots
+    from rcq.analysis.sweep import SweepResult
+
+    drawn = {}
+    real_save = plots._save
+
+    def keep(fig, path, dpi=100):
+        drawn["axes"] = len([a for a in fig.axes if a.get_label() != "<colorbar>"])
+        drawn["texts"] = [t.get_text() for t in fig.findobj(plots._plt().Text)]
+        drawn["overflow"] = plots.overflowing_text(fig)
+        real_save(fig, path, dpi)
+
+    monkeypatch.setattr(plots, "_save", keep)
+    fs = [str(0.5 + 0.5 * i) for i in range(40)]
+    orders = [f"o{i}" for i in range(10)]
+    result = SweepResult([("f", fs), ("order", orders)])
+    rng = np.random.default_rng(1)
+    images = {}
+    for f in fs:
+        for o in orders:
+            result.records.append({"config": {"f": f, "order": o}, "seconds": 0.01})
+            images[(f, o)] = rng.uniform(0, 1, (6, 6, 3)).astype(np.float32)
+    plots.contact_sheet(result, images, str(tmp_path / "sheet.png"))
+    assert drawn["axes"] == 16 * 2 * 8  # before: 40 * 2 * 10
+    assert drawn["overflow"] == []
+    text = " ".join(drawn["texts"]).replace("\n", " ")
+    assert "16 of the 40 values of f" in text and "8 of the 10 combinations of order" in text
+    assert "f=0.5" in text and "f=20.0" in text  # the first and last values are among those shown
+    assert "vs 19.5:" in text  # the last value's difference: to the value swept before it
+    shown, rows = plots.sheet_cells(result.params)
+    assert len(shown) == 16 and len(rows) == 8 and shown[0] == "0.5" and shown[-1] == "20.0"

@@ -96,6 +96,26 @@ def diff_thumbnail(d) -> np.ndarray:
     return np.round(rgb.reshape(h, k, w, k, 3).mean(axis=(1, 3), dtype=np.float32)).astype(np.uint8)
 
 
+#: at most this many columns (values of the first parameter) and rows (combinations of the others) in a
+#: contact sheet: 290 values made a sheet 67860 px wide in 25 s and 560 MB (review20); beyond, an evenly
+#: spaced choice of each, the first and last among them, and the sheet says so
+SHEET_COLUMNS = 16
+SHEET_ROWS = 8
+
+
+def _spread(values, most: int) -> list:
+    if len(values) <= most:
+        return list(values)
+    return [values[i] for i in sorted({round(k * (len(values) - 1) / (most - 1)) for k in range(most)})]
+
+
+def sheet_cells(params) -> tuple[list, list]:
+    """``(first values, rows)`` a contact sheet of a sweep of ``params`` shows: every one, or at most
+    :data:`SHEET_COLUMNS` values and :data:`SHEET_ROWS` combinations of the other parameters, evenly spaced."""
+    rows = list(itertools.product(*(v for _, v in params[1:]))) or [()]
+    return _spread(list(params[0][1]), SHEET_COLUMNS), _spread(rows, SHEET_ROWS)
+
+
 def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) -> None:
     """All images of a sweep: columns = first parameter, rows = the others.
 
@@ -108,16 +128,18 @@ def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) ->
     from rcq.io import images as io
 
     plt = _plt()
-    first_name, first_vals = result.params[0]
+    first_name, all_first = result.params[0]
     others = result.params[1:]
-    rows = list(itertools.product(*(v for _, v in others))) or [()]
+    first_vals, rows = sheet_cells(result.params)
+    n_rows = len(list(itertools.product(*(v for _, v in others))) or [()])
     by_values = {tuple(r["config"][n] for n, _ in result.params): r for r in result.records}
     if diffs is None:
         diffs = {}
         for rest in rows:
-            for ci in range(1, len(first_vals)):
-                a, b = images[(first_vals[ci],) + tuple(rest)], images[(first_vals[ci - 1],) + tuple(rest)]
-                diffs[(first_vals[ci],) + tuple(rest)] = None if a.shape != b.shape else \
+            for fv in first_vals[1:]:
+                prev = all_first[list(all_first).index(fv) - 1]
+                a, b = images[(fv,) + tuple(rest)], images[(prev,) + tuple(rest)]
+                diffs[(fv,) + tuple(rest)] = None if a.shape != b.shape else \
                     diff_thumbnail(np.abs(io.colour(a).astype(np.float64) - io.colour(b)))
         images = {k: thumbnail(v) for k, v in images.items()}
     ncol, nrow = len(first_vals), 2 * len(rows)
@@ -135,9 +157,11 @@ def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) ->
             when = " (earlier run)" if rec.get("kept") else ""  # a resumed sweep's kept image: its time then
             ax.set_title(_wrap(f"{label}\n{rec['seconds']:.3f} s{when}", 26), fontsize=8)
             dax = axes[2 * ri + 1, ci]
-            d = diffs.get(values) if ci > 0 else None
-            if ci > 0 and d is None:  # a swept film size
-                dax.set_title(f"vs {first_vals[ci - 1]}: other size", fontsize=8)
+            first = fv == all_first[0]
+            before = None if first else all_first[list(all_first).index(fv) - 1]  # the previous value swept
+            d = None if first else diffs.get(values)
+            if not first and d is None:  # a swept film size
+                dax.set_title(f"vs {before}: other size", fontsize=8)
             elif d is not None:
                 im = dax.imshow(d, cmap="magma", vmin=0, vmax=8)
                 if d.ndim == 3:  # a coloured thumbnail (diff_thumbnail): the bar of the colours it was made with
@@ -149,12 +173,19 @@ def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) ->
                 cb.ax.tick_params(labelsize=7)
                 cb.set_label("|diff| (1/255)", fontsize=7)
                 peak = rec["max_abs_diff"] * 255 if "max_abs_diff" in rec else d.max()  # the full image's largest
-                dax.set_title(f"vs {first_vals[ci - 1]}: max {peak:.3g}/255", fontsize=8)
+                dax.set_title(f"vs {before}: max {peak:.3g}/255", fontsize=8)
             for a in (ax, dax):
                 a.set_xticks([])
                 a.set_yticks([])
-            if ci == 0:
+            if first:
                 dax.axis("off")
+    if len(first_vals) < len(all_first) or len(rows) < n_rows:
+        shown = [] if len(first_vals) == len(all_first) else \
+            [f"{len(first_vals)} of the {len(all_first)} values of {first_name}"]
+        if len(rows) < n_rows:
+            shown.append(f"{len(rows)} of the {n_rows} combinations of {', '.join(n for n, _ in others)}")
+        fig.suptitle(_wrap(f"{' and '.join(shown)} shown, evenly spaced (every image, difference and number: "
+                           "in the folder and results.csv)", 30 * len(first_vals)), fontsize=9)
     _save(fig, path, dpi=90)
 
 

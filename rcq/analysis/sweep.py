@@ -18,7 +18,8 @@ renders every combination and writes, into the output folder:
   its settings in ``results.json``) and every record's RMSE and maximum error
   against it;
 * ``contact_sheet.png``: all images, one row per combination of the other
-  parameters, one column per value of the first, differences beneath.
+  parameters, one column per value of the first, differences beneath (at most
+  16 columns and 8 rows: beyond, an evenly spaced choice, and the sheet says so).
 
 Each image is written as it is made; the differences, errors and sheet read
 them back one at a time, the sheet drawn from thumbnails (at most 256 px a
@@ -399,8 +400,9 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None) ->
     difference maps. The images are read back from the folder one row of the sheet at a time, the previous
     column's alone kept: two full-size images are held at once, however many the sweep has (review20:
     before, every image was held until the end)."""
-    from rcq.analysis.plots import thumbnail
+    from rcq.analysis.plots import sheet_cells, thumbnail
 
+    shown_first, shown_rows = sheet_cells(result.params)  # the sheet's cells: their thumbnails alone kept
     names = [n for n, _ in result.params]
     by_values = dict(zip(combos, result.records, strict=True))
     rows = list(itertools.product(*(v for _, v in result.params[1:]))) or [()]
@@ -411,20 +413,24 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None) ->
             values = (fv,) + tuple(rest)
             record = by_values[values]
             img = io.read_exr(os.path.join(out_dir, record["name"] + ".exr"))
-            thumbs[values] = thumbnail(img)
+            shown = fv in shown_first and tuple(rest) in shown_rows
+            if shown:
+                thumbs[values] = thumbnail(img)
             if ref_img is not None and "rmse_vs_reference" not in record:
                 record.update(_vs_reference(img, ref_img))
             record["diff_to"] = None
             if ci > 0:
                 prev = (result.params[0][1][ci - 1],) + tuple(rest)
                 record["diff_to"] = config_name(dict(zip(names, prev, strict=True)))
-                diffs[values] = _difference(record, img, prev_img, out_dir)
+                d = _difference(record, img, prev_img, out_dir, map_it=shown)
+                if shown:
+                    diffs[values] = d
             prev_img = img
             del img
     return thumbs, diffs
 
 
-def _difference(record: dict, img, prev_img, out_dir: str):
+def _difference(record: dict, img, prev_img, out_dir: str, map_it: bool = True):
     """``record``'s difference to ``prev_img`` (its numbers into the record, its image written); the contact
     sheet's map of it (None where the sizes differ)."""
     from rcq.analysis.plots import diff_thumbnail
@@ -442,7 +448,7 @@ def _difference(record: dict, img, prev_img, out_dir: str):
         scaled = np.repeat(scaled, 3, axis=2)
     io.write_png(os.path.join(out_dir, "diff_" + record["name"] + ".png"),
                  np.round(scaled * 255).astype(np.uint8), already_8bit=True)
-    return diff_thumbnail(d)
+    return diff_thumbnail(d) if map_it else None
 
 
 def _write_tables(result: SweepResult, out_dir: str) -> None:
