@@ -230,7 +230,7 @@ def _render_scan(args) -> int:
     t0 = time.perf_counter()
     if args.orbit:
         res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps or 24, workers=args.workers,
-                              scheduler=args.scheduler, raycast=raycast, progress=_say(args))
+                              scheduler=args.scheduler, raycast=raycast, progress=_say(args), keep_frames=False)
         rest = res["seconds"][1:]
         later = f", later frames {sum(rest) / len(rest):.3f} s each (kernel reused)" if rest else ""
         print(f"rendered {args.orbit} views of {args.scene} in {time.perf_counter() - t0:.1f} s (first frame "

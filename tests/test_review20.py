@@ -122,3 +122,36 @@ def test_the_contact_sheet_of_very_many_values_shows_an_evenly_spaced_choice(tmp
     assert "vs 19.5:" in text  # the last value's difference: to the value swept before it
     shown, rows = plots.sheet_cells(result.params)
     assert len(shown) == 16 and len(rows) == 8 and shown[0] == "0.5" and shown[-1] == "20.0"
+
+
+def test_an_orbit_encodes_each_frame_as_it_comes(tmp_path, monkeypatch):
+    """`rcq render SCAN --orbit 96 --res 768 -o turn.mp4`: every frame was kept, then stacked into one array
+    for the encoder, so memory grew with the frames: peak RSS (/usr/bin/time -v, nibabel's anatomical.nii)
+    before 351 MB (8 frames), 429 MB (32), 650 MB (96); after 322 MB for each. The movie's bytes are those
+    of before (32 frames compared). Here: at most one frame alive when the next is rendered (before: all)."""
+    import importlib.util
+    import os
+
+    import imageio.v3 as iio
+
+    import rcq.scan.render as rs
+
+    anatomical = os.path.join(os.path.dirname(importlib.util.find_spec("nibabel").origin), "tests", "data",
+                              "anatomical.nii")
+    alive, counts = set(), []
+    real_turn = rs._turn
+
+    def turn(*a, **k):
+        counts.append(len(alive))
+        frame, took = real_turn(*a, **k)
+        alive.add(id(frame))
+        weakref.finalize(frame, alive.discard, id(frame))
+        return frame, took
+
+    monkeypatch.setattr(rs, "_turn", turn)
+    out = tmp_path / "turn.mp4"
+    assert cli.main(["render", anatomical, "--orbit", "12", "--res", "16", "-q", "-o", str(out)]) == 0
+    assert len(counts) == 12 and max(counts) <= 1, counts
+    movie = iio.imread(str(out))
+    assert movie.shape[:3] == (12, 16, 16)
+    assert np.abs(movie[0].astype(int) - movie[3]).mean() > 1  # the view turns

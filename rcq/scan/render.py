@@ -150,11 +150,13 @@ def orbit_frame(spec: dict):
 
 
 def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=None, workers: int | None = None,
-                 scheduler: str | None = None, raycast: dict | None = None) -> dict:
+                 scheduler: str | None = None, raycast: dict | None = None, keep_frames: bool = True) -> dict:
     """Render ``n`` views around the volume (azimuth steps of 360/n) into ``out`` (.mp4 or .gif).
 
     Returns ``seconds`` per frame (the first includes tracing and compiling
-    the kernel; later ones reuse it) and the 8-bit sRGB frames (``images``).
+    the kernel; later ones reuse it) and the 8-bit sRGB frames (``images``;
+    with ``keep_frames=False`` each is encoded into an MP4 as it comes and not
+    kept, ``images`` all None: memory does not grow with ``n``).
     The camera keeps one distance for the whole turn (the largest that
     frames the box from every angle); the light stays fixed, from above and
     a little in front (``settings.light_direction`` overrides it).
@@ -184,8 +186,16 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     dist = max(distance(corners, az, s.elevation, s.fov) for az in angles)  # no zooming during the turn
     looks = [tuple(v.tolist() for v in camera(corners, az, s.elevation, s.fov, dist)) for az in angles]
     frames, seconds = [None] * n, [None] * n
+    pending, written = {}, [0]  # frames come in any order from workers: each encoded once those before it are
+
+    def done(k, frame):
+        pending[k] = frame
+        while written[0] in pending:
+            add(pending.pop(written[0]))
+            written[0] += 1
+
     where = None if serial else os.path.dirname(os.path.abspath(out))
-    with tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp:
+    with tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp, movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
         if serial:
             scene = _load(xml, raycast)
@@ -200,33 +210,60 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
                          for look in looks]
                 results = cluster.run(orbit_frame, specs)
             for k, (frame, took) in results:
-                frames[k], seconds[k] = frame, took
+                frames[k], seconds[k] = frame if keep_frames else None, took
+                done(k, frame)
+                del frame
                 if progress:
                     progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s")
-    write_movie(out, frames, fps)
     return {"frames": n, "seconds": seconds, "output": out, "images": frames, "azimuths": angles,
             "distance": dist}
 
 
 def write_movie(path: str, frames: list, fps: int = 24) -> None:
     """Write uint8 (H, W, 3) frames as an MP4 (H.264 through imageio-ffmpeg) or a looping GIF."""
-    import imageio.v3 as iio
+    with movie_writer(path, fps) as add:
+        for frame in frames:
+            add(frame)
 
+
+@contextlib.contextmanager
+def movie_writer(path: str, fps: int = 24):
+    """Yield ``add(frame)``, which takes uint8 (H, W, 3) frames for ``path`` (.mp4 or .gif) one at a time, in
+    order; the file is renamed into place once the block ends without an error (never a partial movie). An
+    MP4's frames go to ffmpeg as they come (review20: an orbit held every frame, twice over at the end); a
+    GIF's are kept until the end, as before."""
     from rcq.io.images import atomic_path
 
     ext = os.path.splitext(path)[1].lower()
-    stack = np.stack(frames)
     with atomic_path(path, ext) as tmp:
         if ext == ".gif":
-            iio.imwrite(tmp, stack, extension=".gif", duration=1000.0 / fps, loop=0)
-        else:
-            h, w = stack.shape[1:3]
-            if h % 2 or w % 2:  # yuv420p needs even sizes
-                import warnings
+            frames = []
+            yield frames.append
+            import imageio.v3 as iio
 
-                warnings.warn(f"{os.path.basename(path)}: an MP4 (H.264, yuv420p) needs an even width and height: "
-                              f"the {w}x{h} frames are padded to {w + w % 2}x{h + h % 2} by repeating their last "
-                              "column or row (give an even --res, or a .gif, to keep the size)", stacklevel=2)
-                stack = np.pad(stack, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-            iio.imwrite(tmp, stack, extension=".mp4", plugin="FFMPEG", fps=fps, codec="libx264",
-                        macro_block_size=1)
+            iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
+            return
+        import imageio.v2 as iio2
+
+        state = {}
+
+        def add(frame):
+            frame = np.asarray(frame)
+            h, w = frame.shape[:2]
+            if "writer" not in state:
+                if h % 2 or w % 2:  # yuv420p needs even sizes
+                    warnings.warn(f"{os.path.basename(path)}: an MP4 (H.264, yuv420p) needs an even width and "
+                                  f"height: the {w}x{h} frames are padded to {w + w % 2}x{h + h % 2} by repeating "
+                                  "their last column or row (give an even --res, or a .gif, to keep the size)",
+                                  stacklevel=3)
+                state["writer"] = iio2.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
+                                                  macro_block_size=1)
+            if h % 2 or w % 2:
+                frame = np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+            state["writer"].append_data(frame)
+
+        try:
+            yield add
+        finally:
+            if "writer" in state:
+                state["writer"].close()
