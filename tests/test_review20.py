@@ -155,3 +155,30 @@ def test_an_orbit_encodes_each_frame_as_it_comes(tmp_path, monkeypatch):
     movie = iio.imread(str(out))
     assert movie.shape[:3] == (12, 16, 16)
     assert np.abs(movie[0].astype(int) - movie[3]).mean() > 1  # the view turns
+
+
+def test_a_sweeps_last_phase_says_what_it_does_and_ctrl_c_there_says_what_is_kept(tmp_path, monkeypatch, capsys):
+    """After `[32/32]` of `rcq sweep iso --param f=<32 values> -D res=1024`, the differences, tables and
+    contact sheet took 12 s without a word (measured on a resumed run; a few hundred values: minutes), and
+    Ctrl-C there said only `rcq: interrupted`. Now a line says the images are being read back (and a bar
+    counts them on a terminal), and Ctrl-C there says every render is stored and a rerun writes the rest;
+    the rerun keeps every render and writes the tables."""
+    import rcq.analysis.plots as plots
+
+    out = tmp_path / "sw"
+    argv = ["sweep", "iso", "--param", "f=1,2,3", "-D", "res=8", "-o", str(out)]
+
+    def ctrl_c(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(plots, "contact_sheet", ctrl_c)
+    assert cli.main(argv) == 130
+    said = capsys.readouterr()
+    lines = said.out.splitlines()
+    assert lines[-1].startswith("differences, tables and contact sheet: reading the 3 images back"), lines
+    assert "rcq: interrupted: all 3 renders are stored in" in said.err and "run the same command again" in said.err
+    assert "Traceback" not in said.err and not (out / "contact_sheet.png").exists()
+    monkeypatch.undo()
+    assert cli.main(argv) == 0
+    assert capsys.readouterr().out.count("done before, kept") == 3
+    assert (out / "contact_sheet.png").is_file() and (out / "results.csv").is_file()

@@ -380,12 +380,22 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                           "written once all are done: run the same command again to resume (those stored are kept, "
                           "the others rendered)") from exc
     result.records = records
-    thumbs, diffs = _add_differences(result, combos, out_dir, ref_img)
-    del ref_img
-    _write_tables(result, out_dir)
-    from rcq.analysis.plots import contact_sheet
+    # Each image read back (review20: 12 s without a word after [32/32] at 1024^2, a minute for a few hundred).
+    progress(f"differences, tables and contact sheet: reading the {len(combos)} images back from {out_dir}")
+    try:
+        with bars.bar(len(combos), "differences", unit="image") as bar:
+            thumbs, diffs = _add_differences(result, combos, out_dir, ref_img, step=bar.update)
+        del ref_img
+        _write_tables(result, out_dir)
+        from rcq.analysis.plots import contact_sheet
 
-    contact_sheet(result, thumbs, os.path.join(out_dir, "contact_sheet.png"), diffs=diffs)
+        contact_sheet(result, thumbs, os.path.join(out_dir, "contact_sheet.png"), diffs=diffs)
+    except BaseException as exc:
+        if interruption(exc) is None:
+            raise
+        raise Interrupted(f"all {len(combos)} renders are stored in {out_dir}, the differences, tables and contact "
+                          "sheet not all written: run the same command again to write them (every render is kept)"
+                          ) from exc
     return result
 
 
@@ -394,7 +404,7 @@ def _vs_reference(img, ref_img) -> dict:
     return {"rmse_vs_reference": float(np.sqrt(np.mean(d * d))), "max_abs_vs_reference": float(d.max())}
 
 
-def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None) -> tuple[dict, dict]:
+def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, step=None) -> tuple[dict, dict]:
     """Each record's difference to the previous value of the first parameter (and, for a kept image, its
     error against ``ref_img``), its difference image written; returns the contact sheet's thumbnails and
     difference maps. The images are read back from the folder one row of the sheet at a time, the previous
@@ -427,6 +437,8 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None) ->
                     diffs[values] = d
             prev_img = img
             del img
+            if step is not None:
+                step()
     return thumbs, diffs
 
 
