@@ -182,3 +182,22 @@ def test_a_sweeps_last_phase_says_what_it_does_and_ctrl_c_there_says_what_is_kep
     assert cli.main(argv) == 0
     assert capsys.readouterr().out.count("done before, kept") == 3
     assert (out / "contact_sheet.png").is_file() and (out / "results.csv").is_file()
+
+
+def test_a_sweep_refuses_the_same_number_twice_and_a_range_before_rendering(tmp_path, capsys):
+    """`rcq sweep iso --param f=1,1.0 -o DIR` (or res=8,08, samples_per_voxel=1,1.0) rendered the same image
+    twice under two names (its difference: 0); `--param f=1:4` or `f=0.5..2` failed with Mitsuba's `could
+    not parse floating point value "1:4"` at line 13 of the scene. Both are now refused by name before any
+    file is written (exit 2; before: exit 0 with 11 files, and exit 2)."""
+    cases = {"f=1,1.0": "gives 1 and 1.0, the same number", "res=8,08": "gives 8 and 08, the same number",
+             "samples_per_voxel=2,2.0": "gives 2 and 2.0, the same number",
+             "f=1:4": "value '1:4' looks like a range", "f=0.5..2": "value '0.5..2' looks like a range"}
+    for k, (param, said) in enumerate(cases.items()):
+        out = tmp_path / f"sw{k}"
+        assert cli.main(["sweep", "iso", "--param", param, "-D", "res=8", "-q", "-o", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert f"sweep: --param '{param.split('=')[0]}' {said}" in err, err
+        assert not out.exists()
+    # Different numbers, negative ones and strings with dashes stay allowed where the parameter takes them.
+    assert cli.main(["sweep", "iso", "--param", "f=0.5,1,2", "--param", "lo=-1,49.5", "-D", "res=8", "-q",
+                     "-o", str(tmp_path / "ok")]) == 0

@@ -44,6 +44,7 @@ import csv
 import itertools
 import json
 import os
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -143,6 +144,11 @@ def render_combination(spec: dict) -> dict:
     return {"key": key, "img": img, "first": first, "warm": warm}
 
 
+#: a value that reads as a range of numbers (1:4, 0.5:8:0.5, 1..4): not expanded
+_RANGE = re.compile(r"^\s*[+-]?\d*\.?\d+(e[+-]?\d+)?\s*(:|\.\.)\s*[+-]?\d*\.?\d+(e[+-]?\d+)?"
+                    r"(\s*(:|\.\.)\s*[+-]?\d*\.?\d+)?\s*$", re.IGNORECASE)
+
+
 def _check_names(scene_path: str, names) -> None:
     declared = scene_defaults(scene_path)
     bad = [n for n in names if n not in OPTION_NAMES and n not in declared]
@@ -165,6 +171,20 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> Non
         repeated = sorted({str(v) for v in values if list(values).count(v) > 1})
         if repeated:
             raise OptionError(f"sweep: --param {n!r} repeats {', '.join(repeated)} (each value is one image)")
+        ranges = [str(v) for v in values if _RANGE.match(str(v))]
+        if ranges:
+            raise OptionError(f"sweep: --param {n!r} value {ranges[0]!r} looks like a range; a sweep takes the values "
+                              f"listed, one image each ({n}=v1,v2,v3,...)")
+        numbers = {}  # the same number spelt twice (1 and 1.0, 8 and 08): the same image twice
+        for v in values:
+            try:
+                x = float(v)
+            except (TypeError, ValueError):
+                continue
+            if x in numbers:
+                raise OptionError(f"sweep: --param {n!r} gives {numbers[x]} and {v}, the same number (each value "
+                                  "is one image): give it once")
+            numbers[x] = v
     if spp is not None and int(spp) <= 0:
         raise OptionError(f"spp must be a positive integer (got {spp})")
     names = [n for n, _ in params]
