@@ -201,3 +201,36 @@ def test_a_sweep_refuses_the_same_number_twice_and_a_range_before_rendering(tmp_
     # Different numbers, negative ones and strings with dashes stay allowed where the parameter takes them.
     assert cli.main(["sweep", "iso", "--param", "f=0.5,1,2", "--param", "lo=-1,49.5", "-D", "res=8", "-q",
                      "-o", str(tmp_path / "ok")]) == 0
+
+
+def test_a_sweeps_file_names_are_short_enough_and_never_shared(tmp_path, capsys):
+    """`rcq sweep iso --param f=0.5000...(260 zeros)1,2`: the first render done, the sweep failed with
+    `File name too long: '.../.rcq-iw5lk7eo.exr'` (rcq's temporary file named, exit 2). Now a file name
+    stem longer than 200 bytes is cut and ends in 12 hex digits of the whole: the sweep runs and resumes.
+    `--param label=a/b,a-b` on a scene whose default `label` takes both (an emitter's id) stored both as
+    `label-a-b.exr` and `.json`, the second over the first (results.json: two records of one name; a rerun
+    renders one again each time). Now refused before any render, naming both values."""
+    from rcq.analysis.sweep import config_name
+    from tests.conftest import homogeneous_cube_xml
+
+    long = "0.5" + "0" * 260 + "1"
+    out = tmp_path / "long"
+    argv = ["sweep", "iso", "--param", f"f={long},2", "-D", "res=8", "-o", str(out)]
+    assert cli.main(argv) == 0
+    stem = config_name({"f": long})
+    assert len(("diff_" + stem + ".png").encode()) <= 255 and (out / f"{stem}.exr").is_file()
+    assert stem.startswith("f-0.5000") and stem != config_name({"f": long + "1"})
+    capsys.readouterr()
+    assert cli.main(argv) == 0
+    assert capsys.readouterr().out.count("done before, kept") == 2
+    xml = tmp_path / "labelled.xml"
+    homogeneous_cube_xml(xml)
+    text = xml.read_text(encoding="utf-8").replace('<emitter type="constant"/>',
+                                                   '<emitter type="constant" id="$label"/>')
+    xml.write_text(text.replace('<scene version="3.0.0">', '<scene version="3.0.0"><default name="label" value="x"/>'),
+                   encoding="utf-8")
+    shared = tmp_path / "shared"
+    assert cli.main(["sweep", str(xml), "--param", "label=a/b,a-b", "-q", "-o", str(shared)]) == 2
+    err = capsys.readouterr().err
+    assert "{'label': 'a/b'} and {'label': 'a-b'} would both be stored as 'label-a-b'.exr" in err, err
+    assert not shared.exists()

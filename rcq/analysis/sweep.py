@@ -91,8 +91,23 @@ class SweepResult:
                 "records": self.records}
 
 
+#: the longest file name stem of a combination, in bytes: ``diff_<stem>.png`` stays within the 255 bytes a
+#: file name may have (review20: a longer one failed after its render, naming rcq's temporary file)
+NAME_BYTES = 200
+
+
 def config_name(config: dict) -> str:
-    return "_".join(f"{k}-{v}" for k, v in config.items()).replace("/", "-").replace(" ", "")
+    """The file name stem of a combination: ``name-value`` joined by ``_`` (a '/' as '-', spaces dropped); a
+    longer one than :data:`NAME_BYTES` is cut and ends in ``~`` and 12 hex digits of the whole (the same on
+    every run, so a resume finds it)."""
+    name = "_".join(f"{k}-{v}" for k, v in config.items()).replace("/", "-").replace(" ", "")
+    raw = name.encode("utf-8", "surrogateescape")
+    if len(raw) > NAME_BYTES:
+        import hashlib
+
+        head = raw[:NAME_BYTES - 13].decode("utf-8", "ignore")
+        name = f"{head}~{hashlib.sha256(raw).hexdigest()[:12]}"
+    return name
 
 
 MANIFEST = "sweep.json"
@@ -189,6 +204,13 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> Non
         raise OptionError(f"spp must be a positive integer (got {spp})")
     names = [n for n, _ in params]
     configs = [dict(zip(names, values, strict=True)) for values in itertools.product(*(v for _, v in params))]
+    stems = {}  # two combinations under one file name would overwrite each other's image and record
+    for config in configs:
+        other = stems.setdefault(config_name(config), config)
+        if other is not config:
+            raise OptionError(f"sweep: {other} and {config} would both be stored as {config_name(config)!r}.exr "
+                              "(a '/' in a value becomes '-', spaces are dropped): give values that differ in "
+                              "more than that")
     if reference:
         configs.append(dict(reference))
     seen = []  # (defines, renderer or None, film size) of each distinct scene
