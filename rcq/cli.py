@@ -458,10 +458,17 @@ def cmd_fit(args) -> int:
     path = _scene_file(args.scene)
     opts = _raycast(args, path)
     start = args.start if args.start in ("flat", "scene") else _fit_start(args.start)
+    say, t0, seen = _say(args), time.perf_counter(), {"n": 0, "said": time.perf_counter()}
+    every = max(1, args.iterations // 10)  # a line each tenth of the way (or 30 s): a log shows how far it is
     with progress.bar(args.iterations, "fit", unit="iteration") as bar:
         def step(loss):
             bar.set_postfix_str(f"loss {loss:.3g}")
             bar.update()
+            seen["n"] += 1
+            n, now = seen["n"], time.perf_counter()
+            if n % every == 0 or n == args.iterations or now - seen["said"] >= 30:
+                seen["said"] = now
+                say(f"[{n}/{args.iterations}] loss {loss:.3g}; {now - t0:.0f} s elapsed")
 
         out = run_fit(path, args.targets, args.output, poses=args.poses,
                       defines=_defines(args.define), raycast_options=opts,

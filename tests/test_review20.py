@@ -234,3 +234,20 @@ def test_a_sweeps_file_names_are_short_enough_and_never_shared(tmp_path, capsys)
     err = capsys.readouterr().err
     assert "{'label': 'a/b'} and {'label': 'a-b'} would both be stored as 'label-a-b'.exr" in err, err
     assert not shared.exists()
+
+
+def test_a_fit_says_how_far_it_is_in_a_log(tmp_path, capsys):
+    """`rcq fit demo target.exr --iterations 500 -o DIR > fit.log`: the only progress was a tqdm bar, drawn on
+    a terminal alone, so a log (nohup, a pipe, a batch job) had nothing until the summary at the end (before:
+    0 lines for 20 iterations). Now a line each tenth of the iterations (and at least every 30 s): 10 lines
+    `[k/20] loss L; S s elapsed`, none with -q."""
+    tgt = tmp_path / "target.exr"
+    assert cli.main(["render", "demo", "-D", "res=12", "--spp", "2", "-q", "-o", str(tgt)]) == 0
+    capsys.readouterr()
+    argv = ["fit", "demo", str(tgt), "-D", "res=12", "--iterations", "20", "-o", str(tmp_path / "fit")]
+    assert cli.main(argv) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
+    assert [ln.split("]")[0] + "]" for ln in lines] == [f"[{k}/20]" for k in range(2, 21, 2)], lines
+    assert all(" loss " in ln and ln.endswith("s elapsed") for ln in lines)
+    assert cli.main(argv + ["-q"]) == 0
+    assert not [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
