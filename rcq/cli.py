@@ -233,6 +233,7 @@ def _render_scan(args) -> int:
                               scheduler=args.scheduler, raycast=raycast, progress=_say(args), keep_frames=False)
         rest = res["seconds"][1:]
         later = f", later frames {sum(rest) / len(rest):.3f} s each (kernel reused)" if rest else ""
+        later += f"; {res['kept']} frames kept from an earlier run" if res.get("kept") else ""
         print(f"rendered {args.orbit} views of {args.scene} in {time.perf_counter() - t0:.1f} s (first frame "
               f"{res['seconds'][0]:.3f} s{later}) -> {args.output}")
         return 0

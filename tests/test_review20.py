@@ -251,3 +251,51 @@ def test_a_fit_says_how_far_it_is_in_a_log(tmp_path, capsys):
     assert all(" loss " in ln and ln.endswith("s elapsed") for ln in lines)
     assert cli.main(argv + ["-q"]) == 0
     assert not [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
+
+
+def test_an_interrupted_orbit_keeps_its_frames_and_resumes(tmp_path, monkeypatch, capsys):
+    """`rcq render SCAN --orbit 60 --res 384 -o turn.mp4`, Ctrl-C at frame 55: every frame was lost (exit 130,
+    nothing on disk; the rerun renders all 60). Now each frame is stored as it is made (lossless PNG,
+    18 ms at 768^2, in `.turn.mp4.frames/` beside the movie, with the key of what made it); Ctrl-C says how
+    many are stored, the rerun renders only the rest (measured: 55 of 60 kept) and its movie's bytes equal
+    an uninterrupted run's; the store goes once the movie is written. A rerun with other settings (here
+    another --res) renders every frame again and says why."""
+    import importlib.util
+    import os
+
+    import rcq.scan.render as rs
+
+    anatomical = os.path.join(os.path.dirname(importlib.util.find_spec("nibabel").origin), "tests", "data",
+                              "anatomical.nii")
+    real_turn, calls = rs._turn, []
+
+    def turn(*a, **k):
+        calls.append(1)
+        if stop_at is not None and len(calls) == stop_at:
+            raise KeyboardInterrupt
+        return real_turn(*a, **k)
+
+    monkeypatch.setattr(rs, "_turn", turn)
+    out = tmp_path / "turn.mp4"
+    argv = ["render", anatomical, "--orbit", "8", "--res", "16", "-o", str(out)]
+    stop_at = 6
+    assert cli.main(argv) == 130
+    err = capsys.readouterr().err
+    assert "rcq: interrupted: 5 of 8 frames stored in" in err and "run the same command again" in err, err
+    assert not out.exists() and len(list((tmp_path / ".turn.mp4.frames").glob("frame_*.png"))) == 5
+    stop_at, calls[:] = None, []
+    assert cli.main(argv) == 0
+    said = capsys.readouterr().out
+    assert len(calls) == 3 and "5 of 8 frames done before, kept" in said and "5 frames kept" in said, said
+    assert out.is_file() and not (tmp_path / ".turn.mp4.frames").exists()
+    whole = tmp_path / "whole.mp4"
+    assert cli.main(["render", anatomical, "--orbit", "8", "--res", "16", "-q", "-o", str(whole)]) == 0
+    assert out.read_bytes() == whole.read_bytes()
+    # Stored frames of other settings are not mixed in.
+    stop_at, calls[:] = 3, []
+    assert cli.main(argv) == 130
+    capsys.readouterr()
+    stop_at, calls[:] = None, []
+    assert cli.main(["render", anatomical, "--orbit", "8", "--res", "18", "-o", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert len(calls) == 8 and "are of another render" in said and "changed): rendered again" in said, said

@@ -164,7 +164,9 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     ``workers`` / ``scheduler``: the frames as Dask tasks
     (:mod:`rcq.analysis.distribute`); the scene is then written into a
     temporary folder beside ``out`` (where a cluster's workers on a shared
-    file system see it) and each worker loads it once.
+    file system see it) and each worker loads it once. Each frame is stored
+    as it is made (:class:`FrameStore`): an interrupted orbit resumes with
+    those whose key matches (``kept`` of them).
     """
     import mitsuba as mi
 
@@ -187,36 +189,144 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     looks = [tuple(v.tolist() for v in camera(corners, az, s.elevation, s.fov, dist)) for az in angles]
     frames, seconds = [None] * n, [None] * n
     pending, written = {}, [0]  # frames come in any order from workers: each encoded once those before it are
+    store = FrameStore(out)
 
     def done(k, frame):
-        pending[k] = frame
-        while written[0] in pending:
-            add(pending.pop(written[0]))
+        if k is not None:
+            pending[k] = frame
+        while written[0] in pending or written[0] in kept:
+            k0 = written[0]
+            add(pending.pop(k0) if k0 in pending else store.read(k0))
             written[0] += 1
 
     where = None if serial else os.path.dirname(os.path.abspath(out))
     with tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp, movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
+        kept = store.open(_orbit_key(xml, raycast, s.spp, looks), n, progress)
+        for k in sorted(kept):
+            seconds[k] = kept[k]
+            if keep_frames:
+                frames[k] = store.read(k)
+        todo = [k for k in range(n) if k not in kept]
         if serial:
             scene = _load(xml, raycast)
             params = mi.traverse(scene)
-            results = ((k, _turn(scene, params, look, s.spp)) for k, look in enumerate(looks))
+            results = ((k, _turn(scene, params, looks[k], s.spp)) for k in todo)
             ex = contextlib.nullcontext()
         else:
             ex = distribute.executor(workers, scheduler)
-        with ex as cluster:
-            if not serial:
-                specs = [{"xml": xml, "sha256": file_digest(xml), "look": look, "spp": s.spp, "raycast": raycast}
-                         for look in looks]
-                results = cluster.run(orbit_frame, specs)
-            for k, (frame, took) in results:
-                frames[k], seconds[k] = frame if keep_frames else None, took
-                done(k, frame)
-                del frame
-                if progress:
-                    progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s")
+        try:
+            with ex as cluster:
+                if not serial:
+                    specs = [{"xml": xml, "sha256": file_digest(xml), "look": looks[k], "spp": s.spp,
+                              "raycast": raycast} for k in todo]
+                    results = ((todo[i], r) for i, r in cluster.run(orbit_frame, specs))
+                done(None, None)  # the kept frames before the first to render
+                for k, (frame, took) in results:
+                    frames[k], seconds[k] = frame if keep_frames else None, took
+                    store.put(k, frame, took)
+                    done(k, frame)
+                    del frame
+                    if progress:
+                        progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s")
+        except BaseException as exc:  # Ctrl-C: the frames made are kept for a rerun
+            from rcq.errors import Interrupted, interruption
+
+            if interruption(exc) is None:
+                raise
+            raise Interrupted(f"{store.count()} of {n} frames stored in {store.folder}; the movie is written once "
+                              "all are done: run the same command again to resume (those stored are kept)") from exc
+    store.remove()  # the movie is in place
     return {"frames": n, "seconds": seconds, "output": out, "images": frames, "azimuths": angles,
-            "distance": dist}
+            "distance": dist, "kept": len(kept)}
+
+
+def _orbit_key(xml: str, raycast: dict | None, spp: int, looks) -> dict:
+    """What makes an orbit's frames: rcq's code, the written scene and its data, the options, the cameras."""
+    import json
+
+    import mitsuba as mi
+
+    from rcq.analysis.provenance import code_version, file_digest
+    from rcq.io.scene import scene_files
+
+    folder = os.path.dirname(xml)
+    key = {"rcq": code_version(), "scene_sha256": file_digest(xml), "variant": mi.variant(), "spp": spp,
+           "files": {os.path.relpath(f, folder): file_digest(f) for f in scene_files(xml, {})},
+           "raycast": sorted((raycast or {}).items()), "looks": looks}
+    return json.loads(json.dumps(key, default=str))  # as it reads back from frames.json
+
+
+class FrameStore:
+    """An orbit's frames as they are made, in ``.<movie name>.frames/`` beside the movie (PNG, lossless, with
+    their times and the key of what made them): an interrupted orbit resumes with the frames whose key
+    matches; the folder goes once the movie is written (review20: an interrupted orbit lost every frame)."""
+
+    def __init__(self, out: str):
+        folder, name = os.path.split(os.path.abspath(out))
+        self.folder = os.path.join(folder, f".{name}.frames")
+        self.times = {}
+
+    def _png(self, k: int) -> str:
+        return os.path.join(self.folder, f"frame_{k:05d}.png")
+
+    def open(self, key: dict, n: int, progress=None) -> dict:
+        """The frames stored for ``key`` ({index: seconds}); a store of another key is emptied first."""
+        import json
+        import shutil
+
+        from rcq.analysis.provenance import differences
+
+        self.key = key
+        path = os.path.join(self.folder, "frames.json")
+        old = None
+        if os.path.isfile(path):
+            try:
+                with open(path, encoding="utf-8") as fh:
+                    old = json.load(fh)
+            except (OSError, ValueError):
+                old = {}
+        if old is not None and old.get("key") != key:
+            if progress:
+                progress(f"stored frames in {self.folder} are of another render "
+                         f"({', '.join(differences(old.get('key'), key))} changed): rendered again")
+            shutil.rmtree(self.folder, ignore_errors=True)
+            old = None
+        got = {int(k): float(t) for k, t in (old or {}).get("seconds", {}).items()
+               if 0 <= int(k) < n and os.path.isfile(self._png(int(k)))}
+        self.times = dict(got)
+        if got and progress:
+            progress(f"{len(got)} of {n} frames done before, kept (from {self.folder})")
+        return got
+
+    def put(self, k: int, frame, took: float) -> None:
+        import json
+
+        from PIL import Image
+
+        from rcq.io.images import atomic_path
+
+        os.makedirs(self.folder, exist_ok=True)
+        with atomic_path(self._png(k), ".png") as tmp:
+            Image.fromarray(np.asarray(frame)).save(tmp, format="PNG", compress_level=1)
+        self.times[k] = float(took)
+        with atomic_path(os.path.join(self.folder, "frames.json"), ".json") as tmp, \
+                open(tmp, "w", encoding="utf-8") as fh:  # the record last: a frame counts once listed here
+            json.dump({"key": self.key, "seconds": {str(i): t for i, t in sorted(self.times.items())}}, fh)
+
+    def read(self, k: int) -> np.ndarray:
+        from PIL import Image
+
+        with Image.open(self._png(k)) as im:
+            return np.asarray(im.convert("RGB"))
+
+    def count(self) -> int:
+        return len(self.times)
+
+    def remove(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def write_movie(path: str, frames: list, fps: int = 24) -> None:
