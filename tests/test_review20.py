@@ -299,3 +299,24 @@ def test_an_interrupted_orbit_keeps_its_frames_and_resumes(tmp_path, monkeypatch
     assert cli.main(["render", anatomical, "--orbit", "8", "--res", "18", "-o", str(out)]) == 0
     said = capsys.readouterr().out
     assert len(calls) == 8 and "are of another render" in said and "changed): rendered again" in said, said
+
+
+def test_a_sweeps_and_an_orbits_lines_say_how_long_the_rest_will_take(tmp_path, capsys):
+    """A sweep's `[k/N] ...; S s elapsed` and an orbit's `frame k/n: ... in T s` said how many were done,
+    not how long the rest would take (a sweep of hundreds of values: hours). Now each line but the last ends
+    in `about ... left` (the pace so far: 10 s for 1 of 3 -> 20 s; minutes past 2 min, hours past 2 h)."""
+    import importlib.util
+    import os
+
+    from rcq.analysis.sweep import time_left
+
+    assert time_left(10, 1, 3) == ", about 20 s left" and time_left(60, 1, 4) == ", about 3 min left"
+    assert time_left(3600, 1, 4) == ", about 3.0 h left" and time_left(5, 3, 3) == ""
+    assert cli.main(["sweep", "iso", "--param", "f=1,2,3", "-D", "res=8", "-o", str(tmp_path / "sw")]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
+    assert len(lines) == 3 and all(" left" in ln for ln in lines[:2]) and " left" not in lines[2], lines
+    anatomical = os.path.join(os.path.dirname(importlib.util.find_spec("nibabel").origin), "tests", "data",
+                              "anatomical.nii")
+    assert cli.main(["render", anatomical, "--orbit", "3", "--res", "16", "-o", str(tmp_path / "t.mp4")]) == 0
+    frames = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("frame ")]
+    assert len(frames) == 3 and all(" left" in ln for ln in frames[:2]) and " left" not in frames[2], frames

@@ -413,7 +413,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     del img, out
                     elapsed = time.perf_counter() - t_start
                     bar.update(1)
-                    progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
+                    progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed"
+                             f"{time_left(elapsed, n, len(combos))}")
     except BaseException as exc:  # Ctrl-C: say what is stored (a rerun keeps it)
         if interruption(exc) is None:
             raise
@@ -439,6 +440,16 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                           "sheet not all written: run the same command again to write them (every render is kept)"
                           ) from exc
     return result
+
+
+def time_left(elapsed: float, done: int, total: int) -> str:
+    """``", about 2 min left"``: the time the ``total - done`` still to do take at the pace so far (review20:
+    a sweep's or an orbit's lines said how many were done, not how long the rest would take); "" at the end."""
+    if done >= total or done <= 0:
+        return ""
+    left = elapsed / done * (total - done)
+    text = f"{left:.0f} s" if left < 120 else f"{left / 60:.0f} min" if left < 7200 else f"{left / 3600:.1f} h"
+    return f", about {text} left"
 
 
 def _vs_reference(img, ref_img) -> dict:

@@ -208,6 +208,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             if keep_frames:
                 frames[k] = store.read(k)
         todo = [k for k in range(n) if k not in kept]
+        t0 = time.perf_counter()
         if serial:
             scene = _load(xml, raycast)
             params = mi.traverse(scene)
@@ -228,7 +229,11 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
                     done(k, frame)
                     del frame
                     if progress:
-                        progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s")
+                        from rcq.analysis.sweep import time_left
+
+                        made = sum(1 for t in seconds if t is not None) - len(kept)
+                        progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s"
+                                 f"{time_left(time.perf_counter() - t0, made, len(todo))}")
         except BaseException as exc:  # Ctrl-C: the frames made are kept for a rerun
             from rcq.errors import Interrupted, interruption
 
