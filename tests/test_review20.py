@@ -320,3 +320,24 @@ def test_a_sweeps_and_an_orbits_lines_say_how_long_the_rest_will_take(tmp_path, 
     assert cli.main(["render", anatomical, "--orbit", "3", "--res", "16", "-o", str(tmp_path / "t.mp4")]) == 0
     frames = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("frame ")]
     assert len(frames) == 3 and all(" left" in ln for ln in frames[:2]) and " left" not in frames[2], frames
+
+
+def test_a_resumed_sweep_renders_again_a_stored_image_it_cannot_read_and_restores_a_removed_png(tmp_path, capsys):
+    """A sweep's folder with `f-2.exr` cut to 100 bytes (a copy broken off, a disk's fault) and `f-1.png`
+    removed: the rerun kept both, then failed at the end with `Unable to open '.../f-2.exr' for read`
+    (exit 2, no tables), every rerun alike, and `f-1.png` stayed missing. Now the rerun renders f-2 again
+    (saying why), writes f-1.png again from its EXR, and finishes (exit 0); f-1 and f-3 are kept."""
+    out = tmp_path / "sw"
+    argv = ["sweep", "iso", "--param", "f=1,2,3", "-D", "res=8", "-o", str(out)]
+    assert cli.main(argv + ["-q"]) == 0
+    (out / "f-1.png").unlink()
+    (out / "f-2.exr").write_bytes((out / "f-2.exr").read_bytes()[:100])
+    capsys.readouterr()
+    assert cli.main(argv) == 0
+    said = capsys.readouterr().out
+    assert "[2/3] f-2: stored image unreadable (" in said and "rendered again" in said, said
+    assert said.count("done before, kept") == 2
+    assert (out / "f-1.png").is_file() and (out / "results.csv").is_file()
+    from rcq.io import images as io
+
+    assert io.read_exr(str(out / "f-2.exr")).shape[:2] == (8, 8)

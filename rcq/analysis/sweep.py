@@ -309,6 +309,19 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
         json.dump({"scene": here}, fh)
 
 
+def _damaged(exr: str, png: str) -> str | None:
+    """What is wrong with a kept image's EXR (cut short, not an EXR: OpenEXR's words), None if it reads; its
+    PNG, if gone, written again from it (review20: a resume kept an EXR it could not read and failed on it at
+    the end, every rerun alike, and left a removed PNG missing)."""
+    try:
+        img = io.read_exr(exr)
+    except Exception as exc:  # noqa: BLE001 - OpenEXR raises plain exceptions
+        return str(exc) or type(exc).__name__
+    if not os.path.isfile(png):
+        io.write_png(png, img)
+    return None
+
+
 def _stored(exr: str, rec_path: str) -> dict | None:
     """The record stored for an image (None unless both the EXR and a readable record are there)."""
     if not (os.path.isfile(exr) and os.path.isfile(rec_path)):
@@ -390,6 +403,10 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
                     exr, rec_path = paths[i]
                     img = out.pop("img", None)  # held only until written: the tables and sheet re-read each image
+                    unreadable = _damaged(exr, os.path.join(out_dir, name + ".png")) if img is None else None
+                    if unreadable:  # rendered here again (a worker's task found its record's key)
+                        out = render_combination(dict(specs[i], old_key=None))
+                        img = out.pop("img")
                     if img is None:
                         record = records[i] = dict(old, kept=True)  # its image and times: an earlier run's
                         state = "done before, kept"
@@ -404,7 +421,9 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                             json.dump(record, fh, indent=2)
                         record = records[i] = dict(record, kept=False)
                         state = f"{warm:.3f} s (first {first:.3f} s)"
-                        if old is not None:
+                        if unreadable:
+                            state = f"stored image unreadable ({unreadable}), rendered again; " + state
+                        elif old is not None:
                             state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} " \
                                     "changed); " + state
                     if ref_img is not None and img is not None:  # a kept image's: with the differences, below
