@@ -341,3 +341,17 @@ def test_a_resumed_sweep_renders_again_a_stored_image_it_cannot_read_and_restore
     from rcq.io import images as io
 
     assert io.read_exr(str(out / "f-2.exr")).shape[:2] == (8, 8)
+
+
+def test_a_sweep_that_loads_its_scene_many_times_to_check_it_says_so_first(tmp_path, capsys):
+    """`rcq sweep mni --param f=<100 values>`: every combination is loaded and checked before anything is
+    written, one scene load per value of a scene default (0.25 s each for mni: 25 s for 100 values, a large
+    scan minutes), and nothing was said meanwhile. Now a line first: `checking the N combinations before
+    writing anything: the scene is loaded M times ...` (from 10 loads on; a raycast option's values need one)."""
+    vals = ",".join(str(0.5 + 0.25 * i) for i in range(10))
+    assert cli.main(["sweep", "iso", "--param", f"f={vals}", "-D", "res=4", "-o", str(tmp_path / "a")]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first == "checking the 10 combinations before writing anything: the scene is loaded 10 times ...", first
+    assert cli.main(["sweep", "iso", "--param", f"samples_per_voxel={vals}", "-D", "res=4", "-o",
+                     str(tmp_path / "b")]) == 0
+    assert capsys.readouterr().out.splitlines()[0].startswith("[1/10]")

@@ -333,6 +333,10 @@ def _stored(exr: str, rec_path: str) -> dict | None:
         return None
 
 
+#: from this many scene loads on (one per distinct set of the scene's defaults), the check says it is at work
+LOADS_SAID = 10
+
+
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
               spp=None, seed: int = 0, reference=None, progress=print, fresh: bool = False,
               workers: int | None = None, scheduler: str | None = None) -> SweepResult:
@@ -353,6 +357,12 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         raise OptionError("sweep: give at least one --param name=v1,v2,...")
     distribute.check_flags(workers, scheduler)
     defines = {k: str(v) for k, v in (defines or {}).items()}
+    combos_all = list(itertools.product(*(v for _, v in params)))
+    loads = len({tuple(sorted(_split(dict(zip([n for n, _ in params], v, strict=True)), defines)[0].items()))
+                 for v in combos_all})
+    if loads >= LOADS_SAID:  # review20: 100 values of mni's default f took 25 s to check, without a word
+        progress(f"checking the {len(combos_all)} combinations before writing anything: the scene is loaded "
+                 f"{loads} times ...")
     validate(scene_path, params, defines, spp, reference)
     _claim_folder(out_dir, scene_path, fresh)
     names = [n for n, _ in params]
