@@ -343,15 +343,21 @@ def test_a_resumed_sweep_renders_again_a_stored_image_it_cannot_read_and_restore
     assert io.read_exr(str(out / "f-2.exr")).shape[:2] == (8, 8)
 
 
-def test_a_sweep_that_loads_its_scene_many_times_to_check_it_says_so_first(tmp_path, capsys):
+def test_a_sweep_whose_check_takes_long_says_so(tmp_path, capsys, monkeypatch):
     """`rcq sweep mni --param f=<100 values>`: every combination is loaded and checked before anything is
     written, one scene load per value of a scene default (0.25 s each for mni: 25 s for 100 values, a large
-    scan minutes), and nothing was said meanwhile. Now a line first: `checking the N combinations before
-    writing anything: the scene is loaded M times ...` (from 10 loads on; a raycast option's values need one)."""
+    scan minutes), and nothing was said meanwhile. Now, once the check has taken 5 s, a line:
+    `checking the N combinations before writing anything: the scene loaded k of M times in S s ...`
+    (here the 5 s made 0: the line comes at the first combination; a quick check says nothing)."""
+    import rcq.analysis.sweep as sweep
+
     vals = ",".join(str(0.5 + 0.25 * i) for i in range(10))
-    assert cli.main(["sweep", "iso", "--param", f"f={vals}", "-D", "res=4", "-o", str(tmp_path / "a")]) == 0
+    argv = ["sweep", "iso", "--param", f"f={vals}", "-D", "res=4", "-o", str(tmp_path / "a")]
+    monkeypatch.setattr(sweep, "CHECK_SAID_S", 0.0)
+    assert cli.main(argv) == 0
     first = capsys.readouterr().out.splitlines()[0]
-    assert first == "checking the 10 combinations before writing anything: the scene is loaded 10 times ...", first
-    assert cli.main(["sweep", "iso", "--param", f"samples_per_voxel={vals}", "-D", "res=4", "-o",
-                     str(tmp_path / "b")]) == 0
+    assert first.startswith("checking the 10 combinations before writing anything: the scene loaded 0 of 10 "
+                            "times in "), first
+    monkeypatch.undo()
+    assert cli.main(argv + ["--fresh"]) == 0
     assert capsys.readouterr().out.splitlines()[0].startswith("[1/10]")

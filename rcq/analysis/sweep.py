@@ -173,7 +173,7 @@ def _check_names(scene_path: str, names) -> None:
                           f"options: {', '.join(sorted(OPTION_NAMES))})")
 
 
-def validate(scene_path: str, params, defines: dict, spp, reference=None) -> None:
+def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None) -> None:
     """Load and check every combination (and the reference) without rendering: a bad name or value,
     a zero sample count or film size fails here, before any file is written."""
     _check_names(scene_path, [n for n, _ in params] + list(reference or {}))
@@ -215,9 +215,15 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> Non
         configs.append(dict(reference))
     seen = []  # (defines, renderer or None, film size) of each distinct scene
     sizes = []  # the film size of each config (the reference's last)
+    loads = len({tuple(sorted(_split(c, defines)[0].items())) for c in configs})
+    t0, said = time.perf_counter(), progress is None
     for config in configs:
         scene_defs, opts = _split(config, defines)
         renderer, size = next(((r, z) for d, r, z in seen if d == scene_defs), (False, None))
+        if not said and time.perf_counter() - t0 >= CHECK_SAID_S:
+            said = True
+            progress(f"checking the {len(configs)} combinations before writing anything: the scene loaded "
+                     f"{len(seen)} of {loads} times in {time.perf_counter() - t0:.0f} s ...")
         if renderer is False:
             scene = load_scene_with(scene_path, scene_defs)
             check_scene(scene, spp)
@@ -333,8 +339,9 @@ def _stored(exr: str, rec_path: str) -> dict | None:
         return None
 
 
-#: from this many scene loads on (one per distinct set of the scene's defaults), the check says it is at work
-LOADS_SAID = 10
+#: a check of the combinations that has taken this long says it is at work (review20: 100 values of mni's
+#: default f took 25 s to check, one scene load each, without a word)
+CHECK_SAID_S = 5.0
 
 
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
@@ -357,13 +364,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         raise OptionError("sweep: give at least one --param name=v1,v2,...")
     distribute.check_flags(workers, scheduler)
     defines = {k: str(v) for k, v in (defines or {}).items()}
-    combos_all = list(itertools.product(*(v for _, v in params)))
-    loads = len({tuple(sorted(_split(dict(zip([n for n, _ in params], v, strict=True)), defines)[0].items()))
-                 for v in combos_all})
-    if loads >= LOADS_SAID:  # review20: 100 values of mni's default f took 25 s to check, without a word
-        progress(f"checking the {len(combos_all)} combinations before writing anything: the scene is loaded "
-                 f"{loads} times ...")
-    validate(scene_path, params, defines, spp, reference)
+    validate(scene_path, params, defines, spp, reference, progress=progress)
     _claim_folder(out_dir, scene_path, fresh)
     names = [n for n, _ in params]
     combos = list(itertools.product(*(v for _, v in params)))
