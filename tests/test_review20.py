@@ -361,3 +361,19 @@ def test_a_sweep_whose_check_takes_long_says_so(tmp_path, capsys, monkeypatch):
     monkeypatch.undo()
     assert cli.main(argv + ["--fresh"]) == 0
     assert capsys.readouterr().out.splitlines()[0].startswith("[1/10]")
+
+
+def test_a_resumed_sweep_renders_again_a_stored_reference_it_cannot_read(tmp_path, capsys):
+    """`rcq sweep iso --param f=1,2 --reference f=8 -o DIR` with `reference.exr` cut to 100 bytes: the rerun
+    failed at once with OpenEXR's `Unable to open '.../reference.exr' for read` (exit 2), every rerun alike.
+    Now the reference is rendered again, the line says why, and the sweep finishes with its errors."""
+    out = tmp_path / "sw"
+    argv = ["sweep", "iso", "--param", "f=1,2", "--reference", "f=8", "-D", "res=8", "-o", str(out)]
+    assert cli.main(argv + ["-q"]) == 0
+    (out / "reference.exr").write_bytes((out / "reference.exr").read_bytes()[:100])
+    capsys.readouterr()
+    assert cli.main(argv) == 0
+    said = capsys.readouterr().out
+    assert "reference f-8: " in said and "(stored reference unreadable (" in said and "rendered again)" in said
+    records = json.loads((out / "results.json").read_text(encoding="utf-8"))["records"]
+    assert all(r["rmse_vs_reference"] > 0 for r in records)

@@ -392,8 +392,14 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 ref_exr, ref_rec = os.path.join(out_dir, "reference.exr"), os.path.join(out_dir, "reference.json")
                 old_ref = _stored(ref_exr, ref_rec)
                 _, out = next(ex.run(render_combination, [spec(dict(reference), (old_ref or {}).get("key"))]))
+                unreadable = None
                 if "img" not in out:
-                    ref_img = io.read_exr(ref_exr)
+                    try:
+                        ref_img = io.read_exr(ref_exr)
+                    except Exception as exc:  # noqa: BLE001 - cut short, not an EXR: rendered here again
+                        unreadable = str(exc) or type(exc).__name__
+                        out = render_combination(spec(dict(reference)))
+                if "img" not in out:
                     progress(f"reference {config_name(reference)}: done before, kept")
                 else:
                     ref_img = out["img"]
@@ -403,7 +409,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         json.dump({"config": dict(reference), "name": "reference", "first_s": out["first"],
                                    "seconds": out["warm"], "key": out["key"], "key_digest": digest(out["key"])},
                                   fh, indent=2)
-                    changed = "" if old_ref is None else \
+                    changed = f" (stored reference unreadable ({unreadable}), rendered again)" if unreadable else \
+                        "" if old_ref is None else \
                         f" (stored reference re-rendered: {', '.join(differences(old_ref.get('key'), out['key']))} " \
                         "changed)"
                     progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}")
