@@ -377,3 +377,38 @@ def test_a_resumed_sweep_renders_again_a_stored_reference_it_cannot_read(tmp_pat
     assert "reference f-8: " in said and "(stored reference unreadable (" in said and "rendered again)" in said
     records = json.loads((out / "results.json").read_text(encoding="utf-8"))["records"]
     assert all(r["rmse_vs_reference"] > 0 for r in records)
+
+
+def test_a_resumed_orbit_renders_again_a_stored_frame_cut_short(tmp_path, monkeypatch, capsys):
+    """An interrupted orbit's store with `frame_00002.png` cut to 60 bytes (a disk's fault, a copy broken
+    off): the resume kept it and failed when encoding it, `rcq: error: image file is truncated` (exit 2),
+    every rerun alike. Now a frame whose PNG does not verify is rendered again with those not stored (here
+    3 of 6 stored, 1 broken: 4 rendered, exit 0)."""
+    import importlib.util
+    import os
+
+    import rcq.scan.render as rs
+
+    anatomical = os.path.join(os.path.dirname(importlib.util.find_spec("nibabel").origin), "tests", "data",
+                              "anatomical.nii")
+    real_turn, calls, stop = rs._turn, [], [4]
+
+    def turn(*a, **k):
+        calls.append(1)
+        if stop[0] and len(calls) == stop[0]:
+            raise KeyboardInterrupt
+        return real_turn(*a, **k)
+
+    monkeypatch.setattr(rs, "_turn", turn)
+    out = tmp_path / "turn.gif"
+    argv = ["render", anatomical, "--orbit", "6", "--res", "16", "-o", str(out)]
+    assert cli.main(argv) == 130
+    png = tmp_path / ".turn.gif.frames" / "frame_00002.png"
+    png.write_bytes(png.read_bytes()[:60])
+    stop[0], calls[:] = 0, []
+    capsys.readouterr()
+    assert cli.main(argv) == 0
+    assert len(calls) == 4 and "2 of 6 frames done before, kept" in capsys.readouterr().out
+    import imageio.v3 as iio
+
+    assert iio.imread(str(out)).shape[0] == 6

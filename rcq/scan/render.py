@@ -298,11 +298,23 @@ class FrameStore:
             shutil.rmtree(self.folder, ignore_errors=True)
             old = None
         got = {int(k): float(t) for k, t in (old or {}).get("seconds", {}).items()
-               if 0 <= int(k) < n and os.path.isfile(self._png(int(k)))}
+               if 0 <= int(k) < n and self._whole(int(k))}
         self.times = dict(got)
         if got and progress:
             progress(f"{len(got)} of {n} frames done before, kept (from {self.folder})")
         return got
+
+    def _whole(self, k: int) -> bool:
+        """Whether frame ``k``'s PNG is there and whole (its chunks' checksums): one cut short or damaged is
+        rendered again, not a failure at the end of every rerun."""
+        from PIL import Image
+
+        try:
+            with Image.open(self._png(k)) as im:
+                im.verify()
+        except Exception:  # noqa: BLE001 - Pillow raises several kinds for a broken file
+            return False
+        return True
 
     def put(self, k: int, frame, took: float) -> None:
         import json
