@@ -412,3 +412,24 @@ def test_a_resumed_orbit_renders_again_a_stored_frame_cut_short(tmp_path, monkey
     import imageio.v3 as iio
 
     assert iio.imread(str(out)).shape[0] == 6
+
+
+def test_an_orbits_frame_store_writes_its_key_once_not_a_table_per_frame(tmp_path, monkeypatch):
+    """`rcq render SCAN --orbit 1440 --res 8 -o turn.mp4`: the frame store (cd14316) rewrote one table of
+    every frame's time with the whole key (all 1440 cameras) after each frame: 55.7 s for the orbit, 8.4 s
+    without the store. Now the key is written once (key.json) and each frame's time rides in its own PNG's
+    text chunk: 8.4 s, the same movie bytes. Here: one JSON written for 8 frames (before: 8)."""
+    import importlib.util
+    import os
+
+    anatomical = os.path.join(os.path.dirname(importlib.util.find_spec("nibabel").origin), "tests", "data",
+                              "anatomical.nii")
+    real_dump, dumps = json.dump, []
+
+    def dump(obj, fh, *a, **k):
+        dumps.append(getattr(fh, "name", ""))
+        return real_dump(obj, fh, *a, **k)
+
+    monkeypatch.setattr(json, "dump", dump)
+    assert cli.main(["render", anatomical, "--orbit", "8", "--res", "8", "-q", "-o", str(tmp_path / "t.mp4")]) == 0
+    assert len(dumps) == 1, dumps

@@ -263,14 +263,16 @@ def _orbit_key(xml: str, raycast: dict | None, spp: int, looks) -> dict:
 
 
 class FrameStore:
-    """An orbit's frames as they are made, in ``.<movie name>.frames/`` beside the movie (PNG, lossless, with
-    their times and the key of what made them): an interrupted orbit resumes with the frames whose key
-    matches; the folder goes once the movie is written (review20: an interrupted orbit lost every frame)."""
+    """An orbit's frames as they are made, in ``.<movie name>.frames/`` beside the movie: the key of what made
+    them in ``key.json`` (written once), each frame a lossless PNG renamed into place whole, its render time
+    in a text chunk of its own. An interrupted orbit resumes with the frames whose key matches; the folder
+    goes once the movie is written (review20: an interrupted orbit lost every frame). Nothing is rewritten
+    per frame but the frame (a table of all frames' times rewritten each frame took 146 s of 167 for 1440)."""
 
     def __init__(self, out: str):
         folder, name = os.path.split(os.path.abspath(out))
         self.folder = os.path.join(folder, f".{name}.frames")
-        self.times = {}
+        self.made = 0
 
     def _png(self, k: int) -> str:
         return os.path.join(self.folder, f"frame_{k:05d}.png")
@@ -281,55 +283,62 @@ class FrameStore:
         import shutil
 
         from rcq.analysis.provenance import differences
+        from rcq.io.images import atomic_path
 
-        self.key = key
-        path = os.path.join(self.folder, "frames.json")
+        path = os.path.join(self.folder, "key.json")
         old = None
-        if os.path.isfile(path):
+        if os.path.isdir(self.folder):
             try:
                 with open(path, encoding="utf-8") as fh:
                     old = json.load(fh)
             except (OSError, ValueError):
                 old = {}
-        if old is not None and old.get("key") != key:
+        if old is not None and old != key:
             if progress:
                 progress(f"stored frames in {self.folder} are of another render "
-                         f"({', '.join(differences(old.get('key'), key))} changed): rendered again")
+                         f"({', '.join(differences(old, key))} changed): rendered again")
             shutil.rmtree(self.folder, ignore_errors=True)
             old = None
-        got = {int(k): float(t) for k, t in (old or {}).get("seconds", {}).items()
-               if 0 <= int(k) < n and self._whole(int(k))}
-        self.times = dict(got)
+        got = {}
+        if old is not None:
+            for k in range(n):
+                took = self._stored(k)
+                if took is not None:
+                    got[k] = took
+        else:
+            os.makedirs(self.folder, exist_ok=True)
+            with atomic_path(path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
+                json.dump(key, fh)
         if got and progress:
             progress(f"{len(got)} of {n} frames done before, kept (from {self.folder})")
+        self.made = len(got)
         return got
 
-    def _whole(self, k: int) -> bool:
-        """Whether frame ``k``'s PNG is there and whole (its chunks' checksums): one cut short or damaged is
-        rendered again, not a failure at the end of every rerun."""
+    def _stored(self, k: int) -> float | None:
+        """Frame ``k``'s render time, if its PNG is there and whole (its chunks' checksums): one cut short or
+        damaged is rendered again, not a failure at the end of every rerun."""
         from PIL import Image
 
+        if not os.path.isfile(self._png(k)):
+            return None
         try:
             with Image.open(self._png(k)) as im:
+                took = float(im.info["rcq-seconds"])  # a text chunk before the data: no decoding
                 im.verify()
         except Exception:  # noqa: BLE001 - Pillow raises several kinds for a broken file
-            return False
-        return True
+            return None
+        return took
 
     def put(self, k: int, frame, took: float) -> None:
-        import json
-
-        from PIL import Image
+        from PIL import Image, PngImagePlugin
 
         from rcq.io.images import atomic_path
 
-        os.makedirs(self.folder, exist_ok=True)
+        info = PngImagePlugin.PngInfo()
+        info.add_text("rcq-seconds", repr(float(took)))
         with atomic_path(self._png(k), ".png") as tmp:
-            Image.fromarray(np.asarray(frame)).save(tmp, format="PNG", compress_level=1)
-        self.times[k] = float(took)
-        with atomic_path(os.path.join(self.folder, "frames.json"), ".json") as tmp, \
-                open(tmp, "w", encoding="utf-8") as fh:  # the record last: a frame counts once listed here
-            json.dump({"key": self.key, "seconds": {str(i): t for i, t in sorted(self.times.items())}}, fh)
+            Image.fromarray(np.asarray(frame)).save(tmp, format="PNG", compress_level=1, pnginfo=info)
+        self.made += 1
 
     def read(self, k: int) -> np.ndarray:
         from PIL import Image
@@ -338,7 +347,7 @@ class FrameStore:
             return np.asarray(im.convert("RGB"))
 
     def count(self) -> int:
-        return len(self.times)
+        return self.made
 
     def remove(self) -> None:
         import shutil
