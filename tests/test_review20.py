@@ -416,9 +416,11 @@ def test_a_resumed_orbit_renders_again_a_stored_frame_cut_short(tmp_path, monkey
 
 def test_an_orbits_frame_store_writes_its_key_once_not_a_table_per_frame(tmp_path, monkeypatch):
     """`rcq render SCAN --orbit 1440 --res 8 -o turn.mp4`: the frame store (cd14316) rewrote one table of
-    every frame's time with the whole key (all 1440 cameras) after each frame: 55.7 s for the orbit, 8.4 s
-    without the store. Now the key is written once (key.json) and each frame's time rides in its own PNG's
-    text chunk: 8.4 s, the same movie bytes. Here: one JSON written for 8 frames (before: 8)."""
+    every frame's time with the whole key (all 1440 cameras) after each frame: 55.7 s for the orbit. Now the
+    key is written once (key.json) and each frame's time rides in its own PNG's text chunk: 8.4 s, the same
+    movie bytes (the orbit with no store at all, 72caf5b: 22.6 s measured in a busier minute of this shared
+    2-core machine; the store's own cost is one PNG per frame, 18 ms at 768^2). Here: one JSON written for 8
+    frames (before: 8)."""
     import importlib.util
     import os
 
