@@ -34,9 +34,9 @@ from importlib import resources
 
 import numpy as np
 
+import rcq.scan.foreign as foreign  # the module itself, not the package (whose __init__ imports render -> presets)
 from rcq.errors import OptionError, read_json
 from rcq.optics import transfer
-from rcq.scan import foreign
 
 SHADING_KEYS = ("shading", "ambient", "diffuse", "specular", "shininess")
 #: the keys of a preset file (``comment``: a note, JSON having no comments)
