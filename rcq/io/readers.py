@@ -211,8 +211,21 @@ def _nifti_affine(path: str):
             img = nib.load(path)
             affine = np.asarray(img.affine, dtype=np.float64)
         unit = img.header.get_xyzt_units()[0] if hasattr(img.header, "get_xyzt_units") else "mm"
+        pixdim = None
+        if "pixdim" in img.header:  # as the file has it: nibabel's header check sets a 0 to 1 (on stderr only)
+            from nibabel.openers import ImageOpener
+
+            with ImageOpener(path) as fh:
+                pixdim = np.asarray(type(img.header).from_fileobj(fh, check=False)["pixdim"][1:4], np.float64)
     except Exception:  # noqa: BLE001 (ITK's reading stands)
         return None
+    if pixdim is not None and np.any(~(np.abs(pixdim) > 0)):
+        # niftilib and nibabel take such an axis as 1 voxel = 1 (mm), printing only on stderr
+        axes = ", ".join("xyz"[i] for i in np.flatnonzero(~(np.abs(pixdim) > 0)))
+        warnings.warn(f"scan {path!r}: its header's voxel size (pixdim) along {axes} is {pixdim.tolist()}: read as "
+                      "1 mm there, as ITK and nibabel do; if that is not the scan's spacing, correct the header "
+                      "(nibabel: img.header.set_zooms(...)) or save the volume as .npy and give --spacing",
+                      stacklevel=3)
     if not np.all(np.isfinite(affine)):
         return None
     # in millimetres, as ITK reads them (nibabel's affine is in the header's units: metres, microns)

@@ -236,3 +236,25 @@ def test_a_nrrd_in_microns_is_placed_in_millimetres(tmp_path):
     assert np.array_equal(um.data, none.data)
     with pytest.raises(SceneError, match="space units"):
         read_scan(_nrrd(tmp_path / "e.nrrd", '"furlong" "mm" "mm"', data))
+
+
+def test_a_nifti_with_a_zero_voxel_size_is_said(tmp_path):
+    """A NIfTI written by a tool that left pixdim[2] at 0 (voxel sizes 0.5, 0, 2): ITK's niftilib printed
+    'pixdim[1,2,3] should be non-zero; setting 0 dims to 1' on stderr and rcq read y as 1 mm without a word
+    (a scan the wrong shape, silently). Now rcq warns, naming the axis and what to do; the spacing read is
+    ITK's and nibabel's (0.5, 1, 2)."""
+    import struct
+
+    import nibabel as nib
+
+    from rcq.io.readers import read_scan
+
+    path = tmp_path / "pz.nii"
+    nib.save(nib.Nifti1Image(np.zeros((3, 4, 5), np.int16), np.diag([0.5, 1.0, 2.0, 1.0])), str(path))
+    raw = bytearray(path.read_bytes())
+    assert struct.unpack("<3f", bytes(raw[80:92])) == (0.5, 1.0, 2.0)  # pixdim[1:4] at byte 80 of the header
+    raw[84:88] = struct.pack("<f", 0.0)
+    path.write_bytes(bytes(raw))
+    with pytest.warns(UserWarning, match=r"pixdim\) along y .* read as 1 mm"):
+        scan = read_scan(str(path))
+    assert np.allclose(scan.spacing, [0.5, 1.0, 2.0])
