@@ -1,0 +1,42 @@
+r"""A researcher optimising with rcq on scenes and images of their own: ``mi.traverse`` and gradients,
+``rcq fit`` on their own targets, ``examples/*.py``. Each test's docstring says what the user did, what
+happened before and what happens now, with the numbers measured."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rcq.analysis import fit
+from rcq.io.scene import load_scene
+from rcq.scenes import path as scene_path
+
+
+def test_a_png_target_with_transparent_pixels_is_refused(tmp_path):
+    """The user cut their target out (a PNG with a transparent background: straight alpha 0 there, R, G, B
+    black) and ran ``rcq fit demo cut.png -D res=32 --iterations 20``. Before: the alpha was dropped
+    without a word and the fit ran on the black R, G, B (384 of 1024 pixels transparent; loss 0.163 ->
+    0.0037, exit 0), against a render over the scene's background. Now: refused, exit 2, naming the file
+    and how many pixels are not opaque. rcq's own PNGs (alpha 255 everywhere) are read as before."""
+    import imageio.v3 as iio
+
+    sensor = load_scene(scene_path("demo.xml"), res=16).sensors()[0]
+    rgba = np.full((16, 16, 4), 200, np.uint8)
+    rgba[..., 3] = 255
+    iio.imwrite(tmp_path / "opaque.png", rgba)
+    assert fit.read_targets([str(tmp_path / "opaque.png")], [sensor])[0].shape == (16, 16, 3)
+    rgba[:, :6] = 0
+    iio.imwrite(tmp_path / "cut.png", rgba)
+    ga = np.stack([rgba[..., 0], rgba[..., 3]], axis=-1)  # grey and alpha
+    iio.imwrite(tmp_path / "cut_la.png", ga)
+    for name in ("cut.png", "cut_la.png"):
+        with pytest.raises(fit.OptionError, match=r"96 of 256 pixels not fully opaque"):
+            fit.read_targets([str(tmp_path / name)], [sensor])
+    r = subprocess.run([sys.executable, "-m", "rcq", "fit", "demo", str(tmp_path / "cut.png"), "-D", "res=16",
+                        "-o", str(tmp_path / "out"), "--iterations", "1", "-q"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert "cut.png" in r.stderr and "not fully opaque" in r.stderr and "Traceback" not in r.stderr
