@@ -40,3 +40,20 @@ def test_a_png_target_with_transparent_pixels_is_refused(tmp_path):
                        cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2, r.stderr
     assert "cut.png" in r.stderr and "not fully opaque" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_one_bit_png_target_is_read_white_as_white(tmp_path):
+    """The user's target is a 1-bit PNG (a black-and-white silhouette, PIL mode "1"), read by
+    ``rcq fit``. Before: imageio gives its pixels as bool and they were divided by 255, so white came back
+    as linear 0.000304 (1/255 through the sRGB curve) and the fit was driven to a black image. Now: white
+    is 1 and black 0."""
+    from PIL import Image
+
+    sensor = load_scene(scene_path("demo.xml"), res=16).sensors()[0]
+    bw = np.zeros((16, 16), np.uint8)
+    bw[4:12, 4:12] = 255
+    Image.fromarray(bw).convert("1").save(tmp_path / "bw.png")
+    t = fit.read_targets([str(tmp_path / "bw.png")], [sensor])[0]
+    assert t.shape == (16, 16, 1)
+    assert t[8, 8, 0] == 1.0 and t[0, 0, 0] == 0.0
+    assert np.count_nonzero(t == 1.0) == 64

@@ -122,14 +122,18 @@ def _read_srgb(path: str) -> np.ndarray:
     a = np.asarray(iio.imread(path))
     if a.ndim == 2:  # grey: one channel, Y
         a = a[..., None]
+    # full scale: a 1-bit PNG comes as bool (white True), an 8-bit one as uint8, a 16-bit one as uint16
+    top = {np.dtype(bool): 1, np.dtype(np.uint8): 255, np.dtype(np.uint16): 65535}.get(a.dtype)
+    if top is None:
+        raise OptionError(f"fit: target image {path!r} has {a.dtype} pixels: give a 1-, 8- or 16-bit PNG or JPEG, "
+                          "or an EXR")
     if a.shape[2] in (2, 4):  # a PNG's alpha is straight (not premultiplied): R, G, B alone are not the picture
-        top = 65535 if a.dtype == np.uint16 else 255
         n = int(np.count_nonzero(a[..., -1] < top))
         if n:
             raise OptionError(f"fit: target image {path!r} has {n} of {a.shape[0] * a.shape[1]} pixels not fully "
                               "opaque (alpha below 1): fit compares its colour with a render over the scene's "
                               "background, so flatten the image over that background first (or give it opaque)")
-    x = (a[..., :1] if a.shape[2] < 3 else a[..., :3]).astype(np.float64) / (65535.0 if a.dtype == np.uint16 else 255.0)
+    x = (a[..., :1] if a.shape[2] < 3 else a[..., :3]).astype(np.float64) / top
     lin = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)  # the sRGB curve's inverse
     return lin.astype(np.float32)
 
