@@ -57,3 +57,24 @@ def test_a_one_bit_png_target_is_read_white_as_white(tmp_path):
     assert t.shape == (16, 16, 1)
     assert t[8, 8, 0] == 1.0 and t[0, 0, 0] == 0.0
     assert np.count_nonzero(t == 1.0) == 64
+
+
+def test_a_fit_started_from_zero_opacity_is_refused(tmp_path):
+    """The user started a fit from nothing: ``rcq fit demo target.exr -D res=32 --start 0.5,0``. Before:
+    every opacity 0, the image the background alone, and raycast's gradient at opacity 0 is 0 (the clamped
+    side's), so the 10 iterations moved nothing: "loss 0.0262 -> 0.0262", exit 0, a tf.json of zeros. Now:
+    refused, exit 2, saying why and to start above 0; nothing written. A start of 0.001 still fits."""
+    from rcq import cli
+
+    tgt = tmp_path / "t.exr"
+    assert cli.main(["render", "demo", "-D", "res=16", "-o", str(tgt), "-q"]) == 0
+    out = tmp_path / "fit0"
+    with pytest.raises(fit.OptionError, match=r"opacity is 0 at the start \(a start opacity of 0\)"):
+        fit.run_fit(scene_path("demo.xml"), [str(tgt)], str(out), defines={"res": "16"}, iterations=2, start=(0.5, 0.0))
+    assert not out.exists()
+    r = subprocess.run([sys.executable, "-m", "rcq", "fit", "demo", str(tgt), "-D", "res=16", "-o", str(out),
+                        "--iterations", "2", "-q", "--start", "0.5,0"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "--start 0.5,0.05" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert cli.main(["fit", "demo", str(tgt), "-D", "res=16", "-o", str(tmp_path / "fit1"), "--iterations", "2",
+                     "-q", "--start", "0.5,0.001"]) == 0

@@ -475,6 +475,12 @@ def fit_tf(scene, targets, *, sensors=None, parts=("color", "alpha"), iterations
     keys = tf_keys(scene, parts)
     if start is not None:
         set_flat_tf(scene, *start, parts=parts)
+    if not np.any(np.asarray(scene.integrator().options.tf.points)[:, 4] > 0):
+        how = f"a start opacity of {start[1]:g}" if start is not None and "alpha" in parts else "the scene's TF"
+        raise OptionError(f"fit: every control point's opacity is 0 at the start ({how}): the image is the "
+                          "background alone and raycast's gradient at opacity 0 is 0 (the clamped side's), so "
+                          "neither opacities nor colours would move; start the opacities above 0 (the flat "
+                          "start's 0.05: --start 0.5,0.05)")
     evaluate = None
     if truth is not None:
         def evaluate(_params):
