@@ -416,7 +416,15 @@ class RaycastOptions:
                             raise OptionError(f"raycast: '{key}' must keep the shape {pts[:, cols].shape} "
                                               f"(got {new.shape}); give a new 'tf_points' to change it")
                         pts[:, cols] = new
-                plain["tf"] = transfer.LinearTF(pts)
+                try:
+                    plain["tf"] = transfer.LinearTF(pts)
+                except OptionError as e:
+                    given = [f"'integrator.{k}'" for k in ("tf_points_color", "tf_points_alpha") if k in tf_values]
+                    if not given or "must lie in [0, 1]" not in str(e):
+                        raise
+                    raise OptionError(f"{e}, assigned through {' or '.join(given)}: an optimiser's step can leave "
+                                      "[0, 1]; clip after each step, before params.update(opt): "
+                                      "opt[key] = dr.clip(opt[key], 0, 1)") from None
             else:
                 fields = {f: getattr(tf, f) for f in set(_TF_FIELD.values()) if hasattr(tf, f)}
                 for name, value in tf_values.items():

@@ -78,3 +78,34 @@ def test_a_fit_started_from_zero_opacity_is_refused(tmp_path):
     assert r.returncode == 2 and "--start 0.5,0.05" in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert cli.main(["fit", "demo", str(tgt), "-D", "res=16", "-o", str(tmp_path / "fit1"), "--iterations", "2",
                      "-q", "--start", "0.5,0.001"]) == 0
+
+
+def test_an_optimiser_step_out_of_0_1_names_the_key_and_the_clip():
+    """The user's own loop: ``opt = mi.ad.Adam(lr=0.05); opt[k] = params[k]`` for
+    ``integrator.tf_points_alpha``, then ``opt.step(); params.update(opt)`` without clipping. A point at
+    opacity 0 stepped to -0.05. Before: "transfer function: control point 1 (value 0): alpha must lie in
+    [0, 1] (got -0.05)", naming neither the key assigned nor what to do. Now the same line goes on with
+    the key and the clip to add (``dr.clip(opt[key], 0, 1)``)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    scene = load_scene(scene_path("demo.xml"), res=16)
+    params = mi.traverse(scene)
+    key = "integrator.tf_points_alpha"
+    a = np.array(params[key])
+    a[0] = -0.05
+    params[key] = mi.Float(a)
+    with pytest.raises(fit.OptionError, match=r"alpha must lie in \[0, 1\] \(got -0.05\), assigned through "
+                                              r"'integrator.tf_points_alpha'.*dr.clip\(opt\[key\], 0, 1\)"):
+        params.update()
+    params = mi.traverse(scene)
+    c = np.array(params["integrator.tf_points_color"])
+    c[0, 2] = 1.25
+    params["integrator.tf_points_color"] = mi.Color3f(c)
+    with pytest.raises(fit.OptionError, match=r"must lie in \[0, 1\] \(got 1.25\), assigned through "
+                                              r"'integrator.tf_points_color'"):
+        params.update()
+    params = mi.traverse(scene)
+    params[key] = mi.Float(dr.clip(mi.Float(a), 0, 1))
+    params.update()  # clipped: accepted
+    assert np.array(scene.integrator().options.tf.points)[0, 4] == 0.0
