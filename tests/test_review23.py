@@ -109,3 +109,23 @@ def test_an_optimiser_step_out_of_0_1_names_the_key_and_the_clip():
     params[key] = mi.Float(dr.clip(mi.Float(a), 0, 1))
     params.update()  # clipped: accepted
     assert np.array(scene.integrator().options.tf.points)[0, 4] == 0.0
+
+
+def test_a_cmyk_jpeg_target_is_read_as_its_rgb(tmp_path):
+    """The user's target is a JPEG saved in CMYK (as print-oriented tools and some journals' figure
+    pipelines write them). imageio gives its C, M, Y, K. Before: C, M, Y were taken as R, G, B (an
+    inverted picture: a grey 200 came back as linear 0.038 instead of 0.578, exit 0; on this branch, K taken as
+    alpha, it was refused as "not fully opaque"). Now: converted to
+    R, G, B as Pillow does: the RGB JPEG's pixels to 0.02 away from the edge."""
+    from PIL import Image
+
+    sensor = load_scene(scene_path("demo.xml"), res=16).sensors()[0]
+    rgb = np.full((16, 16, 3), 200, np.uint8)
+    rgb[:8, :, 0] = 30
+    Image.fromarray(rgb).convert("CMYK").save(tmp_path / "cmyk.jpg", quality=100)
+    Image.fromarray(rgb).save(tmp_path / "rgb.jpg", quality=100)
+    a, b = (fit.read_targets([str(tmp_path / n)], [sensor])[0] for n in ("cmyk.jpg", "rgb.jpg"))
+    assert a.shape == (16, 16, 3)
+    away = np.r_[0:5, 11:16]  # away from the edge, where the two JPEGs' chroma subsampling differ
+    assert np.max(np.abs(a[away] - b[away])) < 0.02
+    assert a[12, 8, 1] == pytest.approx(((200 / 255 + 0.055) / 1.055) ** 2.4, abs=0.01)
