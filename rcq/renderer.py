@@ -691,8 +691,9 @@ class VolumeRenderer:
                              if k in p and dr.grad_enabled(p[k])]
                     if asked:
                         raise OptionError(
-                            f"gradients of a scene with several volumes are not supported ({g.shape_id!r}'s "
-                            f"{', '.join(map(repr, asked))} has gradients enabled): render one volume per scene")
+                            f"gradients of a scene with several volumes are not supported (the volume "
+                            f"{g.shape_id!r} has gradients enabled on its {', '.join(map(repr, asked))}): render one "
+                            "volume per scene")
             for key in ("sigma_t.data", "sigma_t.value.value", "scale"):
                 if key in params and dr.grad_enabled(params[key]):
                     out[key] = params[key]

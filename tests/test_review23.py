@@ -129,3 +129,36 @@ def test_a_cmyk_jpeg_target_is_read_as_its_rgb(tmp_path):
     away = np.r_[0:5, 11:16]  # away from the edge, where the two JPEGs' chroma subsampling differ
     assert np.max(np.abs(a[away] - b[away])) < 0.02
     assert a[12, 8, 1] == pytest.approx(((200 / 255 + 0.055) / 1.055) ** 2.4, abs=0.01)
+
+
+def test_several_volumes_gradient_refusal_reads_as_a_sentence():
+    """Two volumes of the user's own (cubes 'a' and 'b', each its own medium), a gradient enabled on
+    'b.interior_medium.sigma_t.data', ``dr.backward``. Refused, as the README says; before, the line read
+    "not supported ('b''s 'sigma_t.data' has gradients enabled)"; now "(the volume 'b' has gradients
+    enabled on its 'sigma_t.data')"."""
+    import drjit as dr
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    g = mi.TensorXf(np.full((4, 4, 4, 1), 0.5, np.float32))
+
+    def vol(x):
+        return {"type": "cube", "bsdf": {"type": "null"}, "to_world": T().translate([x, 0, 0]).scale(0.4),
+                "interior": {"type": "heterogeneous", "albedo": 0.0,
+                             "sigma_t": {"type": "gridvolume", "data": g,
+                                         "to_world": T().translate([x, 0, 0]).scale(0.8).translate(-0.5)}}}
+
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "raycast"}, "a": vol(-0.5), "b": vol(0.5),
+                          "emitter": {"type": "constant"},
+                          "cam": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8},
+                                  "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])}})
+    params = mi.traverse(scene)
+    key = "b.interior_medium.sigma_t.data"
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, spp=1)
+    with pytest.raises(Exception) as info:
+        dr.backward(dr.mean(img))
+    err = info.value if isinstance(info.value, fit.OptionError) else info.value.__cause__
+    assert isinstance(err, fit.OptionError), repr(info.value)
+    assert "(the volume 'b' has gradients enabled on its 'sigma_t.data')" in str(err) and "''s" not in str(err)
