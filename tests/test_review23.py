@@ -20,7 +20,9 @@ def test_a_png_target_with_transparent_pixels_is_refused(tmp_path):
     black) and ran ``rcq fit demo cut.png -D res=32 --iterations 20``. Before: the alpha was dropped
     without a word and the fit ran on the black R, G, B (384 of 1024 pixels transparent; loss 0.163 ->
     0.0037, exit 0), against a render over the scene's background. Now: refused, exit 2, naming the file
-    and how many pixels are not opaque. rcq's own PNGs (alpha 255 everywhere) are read as before."""
+    and how many pixels are not opaque. rcq's own PNGs (alpha 255 everywhere) are read as before; the PNG
+    of ``rcq render --alpha`` (colour divided by the opacity: 995 of 1024 pixels not opaque on demo at
+    res=32), fitted before as that brighter colour, is refused too, pointing to the EXR."""
     import imageio.v3 as iio
 
     sensor = load_scene(scene_path("demo.xml"), res=16).sensors()[0]

@@ -134,7 +134,8 @@ def _read_srgb(path: str) -> np.ndarray:
         if n:
             raise OptionError(f"fit: target image {path!r} has {n} of {a.shape[0] * a.shape[1]} pixels not fully "
                               "opaque (alpha below 1): fit compares its colour with a render over the scene's "
-                              "background, so flatten the image over that background first (or give it opaque)")
+                              "background, so flatten the image over that background first, or give the render's "
+                              "EXR (rcq render --alpha writes its PNG's colour divided by the opacity)")
     x = (a[..., :1] if a.shape[2] < 3 else a[..., :3]).astype(np.float64) / top
     lin = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)  # the sRGB curve's inverse
     return lin.astype(np.float32)
