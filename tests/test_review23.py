@@ -164,3 +164,23 @@ def test_several_volumes_gradient_refusal_reads_as_a_sentence():
     err = info.value if isinstance(info.value, fit.OptionError) else info.value.__cause__
     assert isinstance(err, fit.OptionError), repr(info.value)
     assert "(the volume 'b' has gradients enabled on its 'sigma_t.data')" in str(err) and "''s" not in str(err)
+
+
+def test_an_rgb_tensor_assigned_to_the_grid_names_the_shape_to_give():
+    """Mitsuba's tutorials optimise an RGB extinction; the user assigned
+    ``params['...sigma_t.data'] = mi.TensorXf(np.repeat(g[..., None], 3, -1))`` (16^3 x 3) and rendered.
+    Before: "the 'sigma_t' grid has 3 channels ... Select one channel when writing the .vol file." (no
+    .vol file was written). Now the line also names the (Z, Y, X, 1) tensor to assign and the shape given."""
+    import mitsuba as mi
+
+    scene = load_scene(scene_path("absorb.xml"))
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    g = np.array(params[key])
+    params[key] = mi.TensorXf(np.repeat(g, 3, axis=-1))
+    params.update()
+    with pytest.raises(Exception) as info:
+        mi.render(scene, spp=1)
+    err = info.value.__cause__ or info.value
+    assert "3 channels" in str(err) and "(Z, Y, X, 1) tensor" in str(err)
+    assert f"(got shape {g.shape[:3] + (3,)})" in str(err)

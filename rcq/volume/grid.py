@@ -547,7 +547,8 @@ def _grid_of(shape, data_format: str) -> Grid:
     if data.shape[3] != 1:
         raise SceneError(
             f"the 'sigma_t' grid has {data.shape[3]} channels; the ray caster needs one "
-            "(a scalar field). Select one channel when writing the .vol file."
+            "(a scalar field). Select one channel when writing the .vol file, or give "
+            f"mi.traverse's '...sigma_t.data' a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})."
         )
     data = data[..., 0]
     _check_finite(data)
