@@ -36,10 +36,25 @@ import mitsuba as mi  # noqa: E402
 
 from rcq.scenes.generate import blobs  # noqa: E402
 
+
+def positive(kind):
+    """An argparse type: a number of ``kind`` above 0 (0 views or iterations would fit nothing)."""
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {'an integer' if kind is int else 'a number'} "
+                                             f"(got {text!r})") from None
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"must be above 0 (got {text!r})")
+        return value
+    return parse
+
+
 ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-ap.add_argument("--iterations", type=int, default=40)
+ap.add_argument("--iterations", type=positive(int), default=40)
 ap.add_argument("--integrator", default="raycast", choices=("raycast", "prbvolpath"))
-ap.add_argument("--lr", type=float, default=0.02)
+ap.add_argument("--lr", type=positive(float), default=0.02)
 args = ap.parse_args()
 T = mi.ScalarTransform4f
 

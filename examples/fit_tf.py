@@ -35,11 +35,26 @@ from rcq.analysis.fit import orbit_sensors, tf_error  # noqa: E402
 from rcq.io.scene import load_scene  # noqa: E402
 from rcq.optics.transfer import LinearTF  # noqa: E402
 
+
+def positive(kind):
+    """An argparse type: a number of ``kind`` above 0 (0 views or iterations would fit nothing)."""
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {'an integer' if kind is int else 'a number'} "
+                                             f"(got {text!r})") from None
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"must be above 0 (got {text!r})")
+        return value
+    return parse
+
+
 ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-ap.add_argument("--res", type=int, default=64)
-ap.add_argument("--views", type=int, default=4)
-ap.add_argument("--iterations", type=int, default=80)
-ap.add_argument("--lr", type=float, default=0.03)
+ap.add_argument("--res", type=positive(int), default=64)
+ap.add_argument("--views", type=positive(int), default=4)
+ap.add_argument("--iterations", type=positive(int), default=80)
+ap.add_argument("--lr", type=positive(float), default=0.03)
 args = ap.parse_args()
 
 # 1. The scene; the demo's camera looks along y-up, so orbit about y.

@@ -184,3 +184,25 @@ def test_an_rgb_tensor_assigned_to_the_grid_names_the_shape_to_give():
     err = info.value.__cause__ or info.value
     assert "3 channels" in str(err) and "(Z, Y, X, 1) tensor" in str(err)
     assert f"(got shape {g.shape[:3] + (3,)})" in str(err)
+
+
+@pytest.mark.parametrize("script, args, said", [
+    ("fit_tf.py", ["--views", "0"], "argument --views: must be above 0 (got '0')"),
+    ("fit_tf.py", ["--iterations", "0"], "argument --iterations: must be above 0 (got '0')"),
+    ("fit_tf.py", ["--res", "0"], "argument --res: must be above 0 (got '0')"),
+    ("fit_tf.py", ["--lr", "-1"], "argument --lr: must be above 0 (got '-1')"),
+    ("density_tomography.py", ["--iterations", "0"], "argument --iterations: must be above 0 (got '0')"),
+    ("density_tomography.py", ["--lr", "nan"], "argument --lr: must be above 0 (got 'nan')"),
+])
+def test_the_examples_refuse_counts_that_fit_nothing(tmp_path, script, args, said):
+    """``python examples/fit_tf.py --views 0`` (or ``--iterations 0``) ran, fitted nothing and printed
+    "fitted opacities [0.05 0.05 0.05 0.05 0.05 0.05]", exit 0; ``--res 0`` and
+    ``density_tomography.py --iterations 0`` ended in tracebacks (a RuntimeError from drjit.custom; a
+    broadcast ValueError (16,16,16) against (64,64,64)), ``--lr -1`` in Dr.Jit's "'lr' must be >0". Now
+    argparse refuses each with one line naming the argument, exit 2, before anything is rendered."""
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parent.parent / "examples" / script
+    r = subprocess.run([sys.executable, str(path), *args], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert said in r.stderr and "Traceback" not in r.stderr
