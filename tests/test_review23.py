@@ -206,3 +206,56 @@ def test_the_examples_refuse_counts_that_fit_nothing(tmp_path, script, args, sai
     r = subprocess.run([sys.executable, str(path), *args], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2, r.stderr[-2000:]
     assert said in r.stderr and "Traceback" not in r.stderr
+
+
+def test_finite_differences_agree_through_render_and_render_backward_with_one_seed():
+    """The user checked the TF opacities' gradient of their own scene (a rotated, scaled 20x24x28 grid in
+    a sphere, 40 control points, 1 spp, a box filter) against central differences of ``mi.render`` with
+    seed 0: 0.1 %, 1.7 %, 2.9 % and 3.7 % apart on four entries, since ``mi.render`` gives the gradient
+    pass another seed (``seed_grad``; ``seed_grad == seed`` is refused), hence other pixel samples: no
+    rcq bug, a pitfall the README did not name. It does now (a documentation change: this test guards
+    the recipe it gives, and passed before too): the integrator's ``render`` and ``render_backward`` with
+    one seed agree with central differences, here with jitter on and 2 spp, to 6e-5 on the three
+    largest entries (asserted to 1e-3)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    z, y, x = np.mgrid[0:12, 0:14, 0:16]
+    g = (0.3 + 0.7 * np.exp(-((x - 8) ** 2 + (y - 7) ** 2 + (z - 6) ** 2) / 20.0)).astype(np.float32)
+    pts = "; ".join(f"{v} {0.3 + 0.5 * v} {0.8 - 0.3 * v} 0.5 {0.02 + 0.3 * v * v}" for v in np.linspace(0, 1, 40))
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "raycast", "samples_per_voxel": 1.5, "jitter": True, "tf": "linear", "tf_points": pts},
+        "ball": {"type": "sphere", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "sigma_t": {
+                     "type": "gridvolume", "data": mi.TensorXf(g[..., None]),
+                     "to_world": T().rotate([1, 1, 0], 25).scale([1.6, 1.3, 1.1]).translate(-0.5)}}},
+        "emitter": {"type": "constant"},
+        "cam": {"type": "perspective", "fov": 40, "film": {"type": "hdrfilm", "width": 24, "height": 20},
+                "to_world": T().look_at(origin=[0, 0.5, 4], target=[0, 0, 0], up=[0, 1, 0])}})
+    integrator, sensor = scene.integrator(), scene.sensors()[0]
+    w = np.random.default_rng(0).uniform(0, 1, (20, 24, 3)).astype(np.float32)
+    key = "integrator.tf_points_alpha"
+
+    def loss(a):
+        params = mi.traverse(scene)
+        params[key] = mi.Float(np.asarray(a, np.float32))
+        params.update()
+        img = np.array(integrator.render(scene, sensor, seed=5, spp=2), dtype=np.float64)
+        return float(np.sum(img * w))
+
+    params = mi.traverse(scene)
+    a0 = np.array(params[key], dtype=np.float64)
+    dr.enable_grad(params[key])
+    params.update()
+    integrator.render_backward(scene, params, mi.TensorXf(w), sensor, seed=5, spp=2)
+    ad = np.array(dr.grad(params[key]))
+    dr.disable_grad(params[key])
+    h = 3e-3
+    for j in np.argsort(-np.abs(ad))[:3]:
+        up, down = a0.copy(), a0.copy()
+        up[j] += h
+        down[j] -= h
+        fd = (loss(up) - loss(down)) / (2 * h)
+        assert ad[j] == pytest.approx(fd, rel=1e-3), (j, ad[j], fd)
