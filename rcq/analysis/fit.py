@@ -120,9 +120,23 @@ def _read_srgb(path: str) -> np.ndarray:
     import imageio.v3 as iio
 
     a = np.asarray(iio.imread(path))
+    if a.ndim == 3 and a.shape[2] == 4 and os.path.splitext(path)[1].lower() in (".jpg", ".jpeg"):
+        a = np.asarray(iio.imread(path, mode="RGB"))  # a CMYK JPEG (no JPEG has alpha): its C, M, Y, K as R, G, B
     if a.ndim == 2:  # grey: one channel, Y
         a = a[..., None]
-    x = (a[..., :1] if a.shape[2] < 3 else a[..., :3]).astype(np.float64) / (65535.0 if a.dtype == np.uint16 else 255.0)
+    # full scale: a 1-bit PNG comes as bool (white True), an 8-bit one as uint8, a 16-bit one as uint16
+    top = {np.dtype(bool): 1, np.dtype(np.uint8): 255, np.dtype(np.uint16): 65535}.get(a.dtype)
+    if top is None:
+        raise OptionError(f"fit: target image {path!r} has {a.dtype} pixels: give a 1-, 8- or 16-bit PNG or JPEG, "
+                          "or an EXR")
+    if a.shape[2] in (2, 4):  # a PNG's alpha is straight (not premultiplied): R, G, B alone are not the picture
+        n = int(np.count_nonzero(a[..., -1] < top))
+        if n:
+            raise OptionError(f"fit: target image {path!r} has {n} of {a.shape[0] * a.shape[1]} pixels not fully "
+                              "opaque (alpha below 1): fit compares its colour with a render over the scene's "
+                              "background, so flatten the image over that background first, or give the render's "
+                              "EXR (rcq render --alpha writes its PNG's colour divided by the opacity)")
+    x = (a[..., :1] if a.shape[2] < 3 else a[..., :3]).astype(np.float64) / top
     lin = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)  # the sRGB curve's inverse
     return lin.astype(np.float32)
 
@@ -464,6 +478,12 @@ def fit_tf(scene, targets, *, sensors=None, parts=("color", "alpha"), iterations
     keys = tf_keys(scene, parts)
     if start is not None:
         set_flat_tf(scene, *start, parts=parts)
+    if not np.any(np.asarray(scene.integrator().options.tf.points)[:, 4] > 0):
+        how = f"a start opacity of {start[1]:g}" if start is not None and "alpha" in parts else "the scene's TF"
+        raise OptionError(f"fit: every control point's opacity is 0 at the start ({how}): the image is the "
+                          "background alone and raycast's gradient at opacity 0 is 0 (the clamped side's), so "
+                          "neither opacities nor colours would move; start the opacities above 0 (the flat "
+                          "start's 0.05: --start 0.5,0.05)")
     evaluate = None
     if truth is not None:
         def evaluate(_params):

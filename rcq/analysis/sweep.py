@@ -18,7 +18,12 @@ renders every combination and writes, into the output folder:
   its settings in ``results.json``) and every record's RMSE and maximum error
   against it;
 * ``contact_sheet.png``: all images, one row per combination of the other
-  parameters, one column per value of the first, differences beneath.
+  parameters, one column per value of the first, differences beneath (at most
+  16 columns and 8 rows: beyond, an evenly spaced choice, and the sheet says so).
+
+Each image is written as it is made; the differences, errors and sheet read
+them back one at a time, the sheet drawn from thumbnails (at most 256 px a
+side): memory does not grow with the number of values.
 
 A parameter is a ``raycast`` option (``samples_per_voxel``, ``order``,
 ``interpolation``, ``shading``, ``termination``) or else one of the scene's
@@ -39,6 +44,7 @@ import csv
 import itertools
 import json
 import os
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -85,8 +91,23 @@ class SweepResult:
                 "records": self.records}
 
 
+#: the longest file name stem of a combination, in bytes: ``diff_<stem>.png`` stays within the 255 bytes a
+#: file name may have (review20: a longer one failed after its render, naming rcq's temporary file)
+NAME_BYTES = 200
+
+
 def config_name(config: dict) -> str:
-    return "_".join(f"{k}-{v}" for k, v in config.items()).replace("/", "-").replace(" ", "")
+    """The file name stem of a combination: ``name-value`` joined by ``_`` (a '/' as '-', spaces dropped); a
+    longer one than :data:`NAME_BYTES` is cut and ends in ``~`` and 12 hex digits of the whole (the same on
+    every run, so a resume finds it)."""
+    name = "_".join(f"{k}-{v}" for k, v in config.items()).replace("/", "-").replace(" ", "")
+    raw = name.encode("utf-8", "surrogateescape")
+    if len(raw) > NAME_BYTES:
+        import hashlib
+
+        head = raw[:NAME_BYTES - 13].decode("utf-8", "ignore")
+        name = f"{head}~{hashlib.sha256(raw).hexdigest()[:12]}"
+    return name
 
 
 MANIFEST = "sweep.json"
@@ -144,6 +165,11 @@ def render_combination(spec: dict) -> dict:
     return {"key": key, "img": img, "first": first, "warm": warm}
 
 
+#: a value that reads as a range of numbers (1:4, 0.5:8:0.5, 1..4): not expanded
+_RANGE = re.compile(r"^\s*[+-]?\d*\.?\d+(e[+-]?\d+)?\s*(:|\.\.)\s*[+-]?\d*\.?\d+(e[+-]?\d+)?"
+                    r"(\s*(:|\.\.)\s*[+-]?\d*\.?\d+)?\s*$", re.IGNORECASE)
+
+
 def _check_names(scene_path: str, names) -> None:
     declared = scene_defaults(scene_path)
     bad = [n for n in names if n not in OPTION_NAMES and n not in declared]
@@ -153,7 +179,7 @@ def _check_names(scene_path: str, names) -> None:
                           f"options: {', '.join(sorted(OPTION_NAMES))})")
 
 
-def validate(scene_path: str, params, defines: dict, spp, reference=None) -> dict:
+def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None) -> dict:
     """Load and check every combination (and the reference) without rendering: a bad name or value,
     a zero sample count or film size fails here, before any file is written. Returns the pixels the medium
     covers (:func:`rcq.analysis.compare.medium_pixels`) by the scene's defines (sorted items)."""
@@ -167,18 +193,45 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> dic
         repeated = sorted({str(v) for v in values if list(values).count(v) > 1})
         if repeated:
             raise OptionError(f"sweep: --param {n!r} repeats {', '.join(repeated)} (each value is one image)")
+        ranges = [str(v) for v in values if _RANGE.match(str(v))]
+        if ranges:
+            raise OptionError(f"sweep: --param {n!r} value {ranges[0]!r} looks like a range; a sweep takes the values "
+                              f"listed, one image each ({n}=v1,v2,v3,...)")
+        numbers = {}  # the same number spelt twice (1 and 1.0, 8 and 08): the same image twice
+        for v in values:
+            try:
+                x = float(v)
+            except (TypeError, ValueError):
+                continue
+            if x in numbers:
+                raise OptionError(f"sweep: --param {n!r} gives {numbers[x]} and {v}, the same number (each value "
+                                  "is one image): give it once")
+            numbers[x] = v
     if spp is not None and int(spp) <= 0:
         raise OptionError(f"spp must be a positive integer (got {spp})")
     names = [n for n, _ in params]
     configs = [dict(zip(names, values, strict=True)) for values in itertools.product(*(v for _, v in params))]
+    stems = {}  # two combinations under one file name would overwrite each other's image and record
+    for config in configs:
+        other = stems.setdefault(config_name(config), config)
+        if other is not config:
+            raise OptionError(f"sweep: {other} and {config} would both be stored as {config_name(config)!r}.exr "
+                              "(a '/' in a value becomes '-', spaces are dropped): give values that differ in "
+                              "more than that")
     if reference:
         configs.append(dict(reference))
     seen = []  # (defines, renderer or None, film size) of each distinct scene
     masks = {}  # the pixels the medium covers, by the scene's defines
     sizes = []  # the film size of each config (the reference's last)
+    loads = len({tuple(sorted(_split(c, defines)[0].items())) for c in configs})
+    t0, said = time.perf_counter(), progress is None
     for config in configs:
         scene_defs, opts = _split(config, defines)
         renderer, size = next(((r, z) for d, r, z in seen if d == scene_defs), (False, None))
+        if not said and time.perf_counter() - t0 >= CHECK_SAID_S:
+            said = True
+            progress(f"checking the {len(configs)} combinations before writing anything: the scene loaded "
+                     f"{len(seen)} of {loads} times in {time.perf_counter() - t0:.0f} s ...")
         if renderer is False:
             scene = load_scene_with(scene_path, scene_defs)
             check_scene(scene, spp)
@@ -189,7 +242,7 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None) -> dic
             if scene.sensors():
                 from rcq.analysis.compare import medium_pixels
 
-                masks[tuple(sorted(scene_defs.items()))] = medium_pixels(scene)
+                masks[_defs_key(scene_defs)] = medium_pixels(scene)
             seen.append((scene_defs, renderer, size))
             del scene
         sizes.append(size)
@@ -277,6 +330,19 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
         json.dump({"scene": here}, fh)
 
 
+def _damaged(exr: str, png: str) -> str | None:
+    """What is wrong with a kept image's EXR (cut short, not an EXR: OpenEXR's words), None if it reads; its
+    PNG, if gone, written again from it (review20: a resume kept an EXR it could not read and failed on it at
+    the end, every rerun alike, and left a removed PNG missing)."""
+    try:
+        img = io.read_exr(exr)
+    except Exception as exc:  # noqa: BLE001 - OpenEXR raises plain exceptions
+        return str(exc) or type(exc).__name__
+    if not os.path.isfile(png):
+        io.write_png(png, img)
+    return None
+
+
 def _stored(exr: str, rec_path: str) -> dict | None:
     """The record stored for an image (None unless both the EXR and a readable record are there)."""
     if not (os.path.isfile(exr) and os.path.isfile(rec_path)):
@@ -286,6 +352,11 @@ def _stored(exr: str, rec_path: str) -> dict | None:
             return json.load(fh)
     except (OSError, ValueError):
         return None
+
+
+#: a check of the combinations that has taken this long says it is at work (review20: 100 values of mni's
+#: default f took 25 s to check, one scene load each, without a word)
+CHECK_SAID_S = 5.0
 
 
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
@@ -308,7 +379,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         raise OptionError("sweep: give at least one --param name=v1,v2,...")
     distribute.check_flags(workers, scheduler)
     defines = {k: str(v) for k, v in (defines or {}).items()}
-    masks = validate(scene_path, params, defines, spp, reference)
+    masks = validate(scene_path, params, defines, spp, reference, progress=progress)
     _claim_folder(out_dir, scene_path, fresh)
     names = [n for n, _ in params]
     combos = list(itertools.product(*(v for _, v in params)))
@@ -328,7 +399,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
              for c in configs]
     olds = [_stored(exr, rec) for exr, rec in paths]
     specs = [spec(c, (old or {}).get("key")) for c, old in zip(configs, olds, strict=True)]
-    images, records = {}, [None] * len(combos)
+    records = [None] * len(combos)
     ref_img = None
     try:
         with distribute.executor(workers, scheduler) as ex:
@@ -336,8 +407,14 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 ref_exr, ref_rec = os.path.join(out_dir, "reference.exr"), os.path.join(out_dir, "reference.json")
                 old_ref = _stored(ref_exr, ref_rec)
                 _, out = next(ex.run(render_combination, [spec(dict(reference), (old_ref or {}).get("key"))]))
+                unreadable = None
                 if "img" not in out:
-                    ref_img = io.read_exr(ref_exr)
+                    try:
+                        ref_img = io.read_exr(ref_exr)
+                    except Exception as exc:  # noqa: BLE001 - cut short, not an EXR: rendered here again
+                        unreadable = str(exc) or type(exc).__name__
+                        out = render_combination(spec(dict(reference)))
+                if "img" not in out:
                     progress(f"reference {config_name(reference)}: done before, kept")
                 else:
                     ref_img = out["img"]
@@ -347,7 +424,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         json.dump({"config": dict(reference), "name": "reference", "first_s": out["first"],
                                    "seconds": out["warm"], "key": out["key"], "key_digest": digest(out["key"])},
                                   fh, indent=2)
-                    changed = "" if old_ref is None else \
+                    changed = f" (stored reference unreadable ({unreadable}), rendered again)" if unreadable else \
+                        "" if old_ref is None else \
                         f" (stored reference re-rendered: {', '.join(differences(old_ref.get('key'), out['key']))} " \
                         "changed)"
                     progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}")
@@ -357,12 +435,16 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
                     config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
                     exr, rec_path = paths[i]
-                    if "img" not in out:
+                    img = out.pop("img", None)  # held only until written: the tables and sheet re-read each image
+                    unreadable = _damaged(exr, os.path.join(out_dir, name + ".png")) if img is None else None
+                    if unreadable:  # rendered here again (a worker's task found its record's key)
+                        out = render_combination(dict(specs[i], old_key=None))
+                        img = out.pop("img")
+                    if img is None:
                         record = records[i] = dict(old, kept=True)  # its image and times: an earlier run's
-                        img = io.read_exr(exr)
                         state = "done before, kept"
                     else:
-                        img, first, warm = out["img"], out["first"], out["warm"]
+                        first, warm = out["first"], out["warm"]
                         io.write_exr(exr, img)
                         io.write_png(os.path.join(out_dir, name + ".png"), img)
                         record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
@@ -372,22 +454,22 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                             json.dump(record, fh, indent=2)
                         record = records[i] = dict(record, kept=False)
                         state = f"{warm:.3f} s (first {first:.3f} s)"
-                        if old is not None:
+                        if unreadable:
+                            state = f"stored image unreadable ({unreadable}), rendered again; " + state
+                        elif old is not None:
                             state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} " \
                                     "changed); " + state
-                    images[combos[i]] = img
-                    if ref_img is not None:
-                        d = np.abs(io.colour(img).astype(np.float64) - io.colour(ref_img))
-                        record["rmse_vs_reference"] = float(np.sqrt(np.mean(d * d)))
-                        record["max_abs_vs_reference"] = float(d.max())
+                    if ref_img is not None and img is not None:  # a kept image's: with the differences, below
+                        record.update(_vs_reference(img, ref_img, masks.get(_defs_key(specs[i]["scene_defs"]))))
                         state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
-                        mask = masks.get(tuple(sorted(specs[i]["scene_defs"].items())))
-                        if mask is not None and mask.shape == d.shape[:2] and mask.any():
-                            record["rmse_vs_reference_medium"] = float(np.sqrt(np.mean(d[mask] ** 2)))
-                            state += f" ({record['rmse_vs_reference_medium']:.3g} over the medium's pixels)"
+                        medium = record.get("rmse_vs_reference_medium")
+                        if medium is not None:
+                            state += f" ({medium:.3g} over the medium's pixels)"
+                    del img, out
                     elapsed = time.perf_counter() - t_start
                     bar.update(1)
-                    progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed")
+                    progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed"
+                             f"{time_left(elapsed, n, len(combos))}")
     except BaseException as exc:  # Ctrl-C: say what is stored (a rerun keeps it)
         if interruption(exc) is None:
             raise
@@ -396,49 +478,115 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                           "written once all are done: run the same command again to resume (those stored are kept, "
                           "the others rendered)") from exc
     result.records = records
-    _add_differences(result, images, combos, out_dir,
-                     [masks.get(tuple(sorted(_split(dict(zip(names, v, strict=True)), defines)[0].items())))
-                      for v in combos])
-    _write_tables(result, out_dir)
-    from rcq.analysis.plots import contact_sheet
+    # Each image read back (review20: 12 s without a word after [32/32] at 1024^2, a minute for a few hundred).
+    progress(f"differences, tables and contact sheet: reading the {len(combos)} images back from {out_dir}")
+    try:
+        with bars.bar(len(combos), "differences", unit="image") as bar:
+            combo_masks = {v: masks.get(_defs_key(_split(dict(zip(names, v, strict=True)), defines)[0]))
+                           for v in combos}
+            thumbs, diffs = _add_differences(result, combos, out_dir, ref_img, step=bar.update, masks=combo_masks)
+        del ref_img
+        _write_tables(result, out_dir)
+        from rcq.analysis.plots import contact_sheet
 
-    contact_sheet(result, images, os.path.join(out_dir, "contact_sheet.png"))
+        contact_sheet(result, thumbs, os.path.join(out_dir, "contact_sheet.png"), diffs=diffs)
+    except BaseException as exc:
+        if interruption(exc) is None:
+            raise
+        raise Interrupted(f"all {len(combos)} renders are stored in {out_dir}, the differences, tables and contact "
+                          "sheet not all written: run the same command again to write them (every render is kept)"
+                          ) from exc
     return result
 
 
-def _previous(values: tuple, params) -> tuple | None:
-    first_vals = params[0][1]
-    i = first_vals.index(values[0])
-    return None if i == 0 else (first_vals[i - 1],) + tuple(values[1:])
+def time_left(elapsed: float, done: int, total: int) -> str:
+    """``", about 2 min left"``: the time the ``total - done`` still to do take at the pace so far (review20:
+    a sweep's or an orbit's lines said how many were done, not how long the rest would take); "" at the end."""
+    if done >= total or done <= 0:
+        return ""
+    left = elapsed / done * (total - done)
+    text = f"{left:.0f} s" if left < 120 else f"{left / 60:.0f} min" if left < 7200 else f"{left / 3600:.1f} h"
+    return f", about {text} left"
 
 
-def _add_differences(result: SweepResult, images: dict, combos, out_dir: str, masks=None) -> None:
-    """Each record's difference to the previous value of the first parameter; the mean also over the pixels
-    the medium covers (``masks``, one per combination: elsewhere both images show the same background)."""
-    masks = masks or [None] * len(combos)
-    for record, values, mask in zip(result.records, combos, masks, strict=True):
-        if mask is not None:
-            record["medium_share"] = float(mask.mean())
-        prev = _previous(values, result.params)
-        record["diff_to"] = None
-        if prev is None:
-            continue
-        record["diff_to"] = config_name(dict(zip([n for n, _ in result.params], prev, strict=True)))
-        if images[values].shape != images[prev].shape:  # a swept film size: no pixel-wise difference
-            record["diff"] = f"image sizes differ ({images[values].shape[1]}x{images[values].shape[0]} " \
-                             f"against {images[prev].shape[1]}x{images[prev].shape[0]})"
-            continue
-        d = np.abs(io.colour(images[values]).astype(np.float64) - io.colour(images[prev]))
-        record["max_abs_diff"] = float(d.max())
-        record["mean_abs_diff"] = float(d.mean())
-        if mask is not None and mask.shape == d.shape[:2] and mask.any():
-            record["mean_abs_diff_medium"] = float(d[mask].mean())
-        record["pixels_over_1_255"] = int(np.sum(d.max(axis=-1) > 1 / 255))
-        scaled = np.clip(d * 32.0, 0, 1)  # 1/255 -> 1/8 of full scale
-        if scaled.shape[2] == 1:  # a luminance film's difference: grey
-            scaled = np.repeat(scaled, 3, axis=2)
-        io.write_png(os.path.join(out_dir, "diff_" + record["name"] + ".png"),
-                     np.round(scaled * 255).astype(np.uint8), already_8bit=True)
+def _defs_key(scene_defs: dict) -> tuple:
+    """The key of :func:`validate`'s masks: a scene's defines, sorted."""
+    return tuple(sorted(scene_defs.items()))
+
+
+def _vs_reference(img, ref_img, mask=None) -> dict:
+    """The error against the reference; also over the medium's pixels (``mask``) where known."""
+    d = np.abs(io.colour(img).astype(np.float64) - io.colour(ref_img))
+    out = {"rmse_vs_reference": float(np.sqrt(np.mean(d * d))), "max_abs_vs_reference": float(d.max())}
+    if mask is not None and mask.shape == d.shape[:2] and mask.any():
+        out["rmse_vs_reference_medium"] = float(np.sqrt(np.mean(d[mask] ** 2)))
+    return out
+
+
+def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, step=None,
+                     masks=None) -> tuple[dict, dict]:
+    """Each record's difference to the previous value of the first parameter (and, for a kept image, its
+    error against ``ref_img``), its difference image written; returns the contact sheet's thumbnails and
+    difference maps. The images are read back from the folder one row of the sheet at a time, the previous
+    column's alone kept: two full-size images are held at once, however many the sweep has (review20:
+    before, every image was held until the end). ``masks``: the pixels the medium covers, by combination
+    (:func:`validate`): the mean difference and the error against the reference also over them."""
+    from rcq.analysis.plots import sheet_cells, thumbnail
+
+    shown_first, shown_rows = sheet_cells(result.params)  # the sheet's cells: their thumbnails alone kept
+    names = [n for n, _ in result.params]
+    by_values = dict(zip(combos, result.records, strict=True))
+    rows = list(itertools.product(*(v for _, v in result.params[1:]))) or [()]
+    thumbs, diffs = {}, {}
+    for rest in rows:
+        prev_img = None
+        for ci, fv in enumerate(result.params[0][1]):
+            values = (fv,) + tuple(rest)
+            record = by_values[values]
+            mask = (masks or {}).get(values)
+            if mask is not None:
+                record["medium_share"] = float(mask.mean())
+            img = io.read_exr(os.path.join(out_dir, record["name"] + ".exr"))
+            shown = fv in shown_first and tuple(rest) in shown_rows
+            if shown:
+                thumbs[values] = thumbnail(img)
+            if ref_img is not None and "rmse_vs_reference" not in record:
+                record.update(_vs_reference(img, ref_img, mask))
+            record["diff_to"] = None
+            if ci > 0:
+                prev = (result.params[0][1][ci - 1],) + tuple(rest)
+                record["diff_to"] = config_name(dict(zip(names, prev, strict=True)))
+                d = _difference(record, img, prev_img, out_dir, map_it=shown, mask=mask)
+                if shown:
+                    diffs[values] = d
+            prev_img = img
+            del img
+            if step is not None:
+                step()
+    return thumbs, diffs
+
+
+def _difference(record: dict, img, prev_img, out_dir: str, map_it: bool = True, mask=None):
+    """``record``'s difference to ``prev_img`` (its numbers into the record, its image written); the contact
+    sheet's map of it (None where the sizes differ)."""
+    from rcq.analysis.plots import diff_thumbnail
+
+    if img.shape != prev_img.shape:  # a swept film size: no pixel-wise difference
+        record["diff"] = f"image sizes differ ({img.shape[1]}x{img.shape[0]} " \
+                         f"against {prev_img.shape[1]}x{prev_img.shape[0]})"
+        return None
+    d = np.abs(io.colour(img).astype(np.float64) - io.colour(prev_img))
+    record["max_abs_diff"] = float(d.max())
+    record["mean_abs_diff"] = float(d.mean())
+    if mask is not None and mask.shape == d.shape[:2] and mask.any():
+        record["mean_abs_diff_medium"] = float(d[mask].mean())
+    record["pixels_over_1_255"] = int(np.sum(d.max(axis=-1) > 1 / 255))
+    scaled = np.clip(d * 32.0, 0, 1)  # 1/255 -> 1/8 of full scale
+    if scaled.shape[2] == 1:  # a luminance film's difference: grey
+        scaled = np.repeat(scaled, 3, axis=2)
+    io.write_png(os.path.join(out_dir, "diff_" + record["name"] + ".png"),
+                 np.round(scaled * 255).astype(np.uint8), already_8bit=True)
+    return diff_thumbnail(d) if map_it else None
 
 
 def _write_tables(result: SweepResult, out_dir: str) -> None:

@@ -202,11 +202,13 @@ def orbit_frame(spec: dict):
 
 
 def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=None, workers: int | None = None,
-                 scheduler: str | None = None, raycast: dict | None = None) -> dict:
+                 scheduler: str | None = None, raycast: dict | None = None, keep_frames: bool = True) -> dict:
     """Render ``n`` views around the volume (azimuth steps of 360/n) into ``out`` (.mp4 or .gif).
 
     Returns ``seconds`` per frame (the first includes tracing and compiling
-    the kernel; later ones reuse it) and the 8-bit sRGB frames (``images``).
+    the kernel; later ones reuse it) and the 8-bit sRGB frames (``images``;
+    with ``keep_frames=False`` each is encoded into an MP4 as it comes and not
+    kept, ``images`` all None: memory does not grow with ``n``).
     The camera keeps one distance for the whole turn (the largest that
     frames the box from every angle); the light stays fixed, from above and
     a little in front (``settings.light_direction`` overrides it).
@@ -214,7 +216,9 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     ``workers`` / ``scheduler``: the frames as Dask tasks
     (:mod:`rcq.analysis.distribute`); the scene is then written into a
     temporary folder beside ``out`` (where a cluster's workers on a shared
-    file system see it) and each worker loads it once.
+    file system see it) and each worker loads it once. Each frame is stored
+    as it is made (:class:`FrameStore`): an interrupted orbit resumes with
+    those whose key matches (``kept`` of them).
     """
     import mitsuba as mi
 
@@ -238,49 +242,218 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     dist = max(distance(corners, az, s.elevation, s.fov) for az in angles)  # no zooming during the turn
     looks = [tuple(v.tolist() for v in camera(corners, az, s.elevation, s.fov, dist)) for az in angles]
     frames, seconds = [None] * n, [None] * n
+    pending, written = {}, [0]  # frames come in any order from workers: each encoded once those before it are
+    store = FrameStore(out)
+
+    def done(k, frame):
+        if k is not None:
+            pending[k] = frame
+        while written[0] in pending or written[0] in kept:
+            k0 = written[0]
+            add(pending.pop(k0) if k0 in pending else store.read(k0))
+            written[0] += 1
+
     where = None if serial else os.path.dirname(os.path.abspath(out))
-    with tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp:
+    with tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp, movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
+        kept = store.open(_orbit_key(xml, raycast, s.spp, looks), n, progress)
+        for k in sorted(kept):
+            seconds[k] = kept[k]
+            if keep_frames:
+                frames[k] = store.read(k)
+        todo = [k for k in range(n) if k not in kept]
+        t0 = time.perf_counter()
         if serial:
             scene = _load(xml, raycast)
             params = mi.traverse(scene)
-            results = ((k, _turn(scene, params, look, s.spp)) for k, look in enumerate(looks))
+            results = ((k, _turn(scene, params, looks[k], s.spp)) for k in todo)
             ex = contextlib.nullcontext()
         else:
             ex = distribute.executor(workers, scheduler)
-        with ex as cluster:
-            if not serial:
-                specs = [{"xml": xml, "sha256": file_digest(xml), "look": look, "spp": s.spp, "raycast": raycast}
-                         for look in looks]
-                results = cluster.run(orbit_frame, specs)
-            for k, (frame, took) in results:
-                frames[k], seconds[k] = frame, took
-                if progress:
-                    progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s")
-    write_movie(out, frames, fps)
+        try:
+            with ex as cluster:
+                if not serial:
+                    specs = [{"xml": xml, "sha256": file_digest(xml), "look": looks[k], "spp": s.spp,
+                              "raycast": raycast} for k in todo]
+                    results = ((todo[i], r) for i, r in cluster.run(orbit_frame, specs))
+                done(None, None)  # the kept frames before the first to render
+                for k, (frame, took) in results:
+                    frames[k], seconds[k] = frame if keep_frames else None, took
+                    store.put(k, frame, took)
+                    done(k, frame)
+                    del frame
+                    if progress:
+                        from rcq.analysis.sweep import time_left
+
+                        made = sum(1 for t in seconds if t is not None) - len(kept)
+                        progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s"
+                                 f"{time_left(time.perf_counter() - t0, made, len(todo))}")
+        except BaseException as exc:  # Ctrl-C: the frames made are kept for a rerun
+            from rcq.errors import Interrupted, interruption
+
+            if interruption(exc) is None:
+                raise
+            raise Interrupted(f"{store.count()} of {n} frames stored in {store.folder}; the movie is written once "
+                              "all are done: run the same command again to resume (those stored are kept)") from exc
+    store.remove()  # the movie is in place
     return {"frames": n, "seconds": seconds, "output": out, "images": frames, "azimuths": angles,
-            "distance": dist}
+            "distance": dist, "kept": len(kept)}
+
+
+def _orbit_key(xml: str, raycast: dict | None, spp: int, looks) -> dict:
+    """What makes an orbit's frames: rcq's code, the written scene and its data, the options, the cameras."""
+    import json
+
+    import mitsuba as mi
+
+    from rcq.analysis.provenance import code_version, file_digest
+    from rcq.io.scene import scene_files
+
+    folder = os.path.dirname(xml)
+    key = {"rcq": code_version(), "scene_sha256": file_digest(xml), "variant": mi.variant(), "spp": spp,
+           "files": {os.path.relpath(f, folder): file_digest(f) for f in scene_files(xml, {})},
+           "raycast": sorted((raycast or {}).items()), "looks": looks}
+    return json.loads(json.dumps(key, default=str))  # as it reads back from frames.json
+
+
+class FrameStore:
+    """An orbit's frames as they are made, in ``.<movie name>.frames/`` beside the movie: the key of what made
+    them in ``key.json`` (written once), each frame a lossless PNG renamed into place whole, its render time
+    in a text chunk of its own. An interrupted orbit resumes with the frames whose key matches; the folder
+    goes once the movie is written (review20: an interrupted orbit lost every frame). Nothing is rewritten
+    per frame but the frame (a table of all frames' times rewritten each frame took 146 s of 167 for 1440)."""
+
+    def __init__(self, out: str):
+        folder, name = os.path.split(os.path.abspath(out))
+        self.folder = os.path.join(folder, f".{name}.frames")
+        self.made = 0
+
+    def _png(self, k: int) -> str:
+        return os.path.join(self.folder, f"frame_{k:05d}.png")
+
+    def open(self, key: dict, n: int, progress=None) -> dict:
+        """The frames stored for ``key`` ({index: seconds}); a store of another key is emptied first."""
+        import json
+        import shutil
+
+        from rcq.analysis.provenance import differences
+        from rcq.io.images import atomic_path
+
+        path = os.path.join(self.folder, "key.json")
+        old = None
+        if os.path.isdir(self.folder):
+            try:
+                with open(path, encoding="utf-8") as fh:
+                    old = json.load(fh)
+            except (OSError, ValueError):
+                old = {}
+        if old is not None and old != key:
+            if progress:
+                progress(f"stored frames in {self.folder} are of another render "
+                         f"({', '.join(differences(old, key))} changed): rendered again")
+            shutil.rmtree(self.folder, ignore_errors=True)
+            old = None
+        got = {}
+        if old is not None:
+            for k in range(n):
+                took = self._stored(k)
+                if took is not None:
+                    got[k] = took
+        else:
+            os.makedirs(self.folder, exist_ok=True)
+            with atomic_path(path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
+                json.dump(key, fh)
+        if got and progress:
+            progress(f"{len(got)} of {n} frames done before, kept (from {self.folder})")
+        self.made = len(got)
+        return got
+
+    def _stored(self, k: int) -> float | None:
+        """Frame ``k``'s render time, if its PNG is there and whole (its chunks' checksums): one cut short or
+        damaged is rendered again, not a failure at the end of every rerun."""
+        from PIL import Image
+
+        if not os.path.isfile(self._png(k)):
+            return None
+        try:
+            with Image.open(self._png(k)) as im:
+                took = float(im.info["rcq-seconds"])  # a text chunk before the data: no decoding
+                im.verify()
+        except Exception:  # noqa: BLE001 - Pillow raises several kinds for a broken file
+            return None
+        return took
+
+    def put(self, k: int, frame, took: float) -> None:
+        from PIL import Image, PngImagePlugin
+
+        from rcq.io.images import atomic_path
+
+        info = PngImagePlugin.PngInfo()
+        info.add_text("rcq-seconds", repr(float(took)))
+        with atomic_path(self._png(k), ".png") as tmp:
+            Image.fromarray(np.asarray(frame)).save(tmp, format="PNG", compress_level=1, pnginfo=info)
+        self.made += 1
+
+    def read(self, k: int) -> np.ndarray:
+        from PIL import Image
+
+        with Image.open(self._png(k)) as im:
+            return np.asarray(im.convert("RGB"))
+
+    def count(self) -> int:
+        return self.made
+
+    def remove(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def write_movie(path: str, frames: list, fps: int = 24) -> None:
     """Write uint8 (H, W, 3) frames as an MP4 (H.264 through imageio-ffmpeg) or a looping GIF."""
-    import imageio.v3 as iio
+    with movie_writer(path, fps) as add:
+        for frame in frames:
+            add(frame)
 
+
+@contextlib.contextmanager
+def movie_writer(path: str, fps: int = 24):
+    """Yield ``add(frame)``, which takes uint8 (H, W, 3) frames for ``path`` (.mp4 or .gif) one at a time, in
+    order; the file is renamed into place once the block ends without an error (never a partial movie). An
+    MP4's frames go to ffmpeg as they come (review20: an orbit held every frame, twice over at the end); a
+    GIF's are kept until the end, as before."""
     from rcq.io.images import atomic_path
 
     ext = os.path.splitext(path)[1].lower()
-    stack = np.stack(frames)
     with atomic_path(path, ext) as tmp:
         if ext == ".gif":
-            iio.imwrite(tmp, stack, extension=".gif", duration=1000.0 / fps, loop=0)
-        else:
-            h, w = stack.shape[1:3]
-            if h % 2 or w % 2:  # yuv420p needs even sizes
-                import warnings
+            frames = []
+            yield frames.append
+            import imageio.v3 as iio
 
-                warnings.warn(f"{os.path.basename(path)}: an MP4 (H.264, yuv420p) needs an even width and height: "
-                              f"the {w}x{h} frames are padded to {w + w % 2}x{h + h % 2} by repeating their last "
-                              "column or row (give an even --res, or a .gif, to keep the size)", stacklevel=2)
-                stack = np.pad(stack, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-            iio.imwrite(tmp, stack, extension=".mp4", plugin="FFMPEG", fps=fps, codec="libx264",
-                        macro_block_size=1)
+            iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
+            return
+        import imageio.v2 as iio2
+
+        state = {}
+
+        def add(frame):
+            frame = np.asarray(frame)
+            h, w = frame.shape[:2]
+            if "writer" not in state:
+                if h % 2 or w % 2:  # yuv420p needs even sizes
+                    warnings.warn(f"{os.path.basename(path)}: an MP4 (H.264, yuv420p) needs an even width and "
+                                  f"height: the {w}x{h} frames are padded to {w + w % 2}x{h + h % 2} by repeating "
+                                  "their last column or row (give an even --res, or a .gif, to keep the size)",
+                                  stacklevel=3)
+                state["writer"] = iio2.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
+                                                  macro_block_size=1)
+            if h % 2 or w % 2:
+                frame = np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+            state["writer"].append_data(frame)
+
+        try:
+            yield add
+        finally:
+            if "writer" in state:
+                state["writer"].close()
