@@ -21,7 +21,20 @@ class _Parser(argparse.ArgumentParser):
     """argparse with its usage errors as one line and exit status 2."""
 
     def error(self, message):
-        self.exit(2, f"rcq: error: {message} (see {self.prog} --help)\n")
+        # unrecognized arguments are reported by the top parser: the command is the first word given
+        words = getattr(self, "argv", None) or []
+        hint = next((h for (cmd, flag), h in _FLAG_HINTS.items()
+                     if (self.prog.endswith(" " + cmd) or words[:1] == [cmd])
+                     and f"unrecognized arguments: {flag}" in message), "")
+        self.exit(2, f"rcq: error: {message}{hint} (see {self.prog} --help)\n")
+
+
+#: flags users bring from `rcq render` to commands that choose them themselves: what they do instead
+_FLAG_HINTS = {
+    ("compare", "--spp"): "; compare chooses its own sample counts (volpath 8 batches of 256 spp against raycast "
+                          "4 of 32 for the agreement, a sweep of spp and f for speed against error; --quick: fewer)",
+    ("precision", "--spp"): "; precision renders at the scene's own sample count (its sampler's sample_count)",
+}
 
 
 def _defines(pairs, flag: str = "-D") -> dict:
@@ -714,7 +727,9 @@ def _threads_kept():
 def main(argv=None) -> int:
     try:
         try:
-            args = build_parser().parse_args(argv)
+            parser = build_parser()
+            parser.argv = list(sys.argv[1:] if argv is None else argv)
+            args = parser.parse_args(argv)
         except SystemExit as exc:  # usage errors (one line, printed) and --help
             return exc.code if isinstance(exc.code, int) else 2
         from rcq.errors import OptionError, not_utf8

@@ -101,3 +101,19 @@ def test_readme_interrupt_row(tmp_path):
     assert kept and kept.group(3) == str(tmp_path / "dir" / ".sections"), lines[0]
     assert int(kept.group(1)) == len(list((tmp_path / "dir" / ".sections").glob("*.json"))), lines[0]
     assert not re.search("Traceback", err)
+
+
+def test_spp_given_to_compare_or_precision_says_what_they_do_instead(capsys):
+    # A user who renders with --spp gives it to compare and precision too: argparse said only "unrecognized
+    # arguments: --spp 4"; now the line says how each chooses its sample counts. Other commands and other
+    # unknown flags keep argparse's line alone.
+    from rcq.cli import main
+
+    for cmd, said in (("compare", "compare chooses its own sample counts"),
+                      ("precision", "precision renders at the scene's own sample count")):
+        assert main([cmd, "absorb", "-o", "x", "--spp", "4"]) == 2
+        err = capsys.readouterr().err
+        assert said in err and err.count("\n") == 1, err
+    assert main(["compare", "absorb", "-o", "x", "--bogus"]) == 2
+    err = capsys.readouterr().err
+    assert "unrecognized arguments: --bogus (see rcq --help)" in err, err
