@@ -98,7 +98,7 @@ def test_an_optimisers_opacity_just_above_1_is_named_with_its_digits():
         params[ALPHA] = mi.Float(alpha)
         with pytest.raises(OptionError, match=r"control point 2 .*alpha must lie in \[0, 1\] \(got ([^)]*)\)") as e:
             params.update()
-        got = str(e.value).rsplit("(got ", 1)[1].rstrip(")")
+        got = e.value.args[0].rsplit("(got ", 1)[1].split(")", 1)[0]  # the value, before what follows it
         assert got.startswith(shown) and not 0.0 <= float(got) <= 1.0, got
 
 
