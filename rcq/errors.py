@@ -70,3 +70,17 @@ def not_utf8(text: str, what: str) -> str | None:
                 "only; rename the file or folder (e.g. `convmv -f latin1 -t utf8 --notest NAME`)")
     return (f"{what} {raw.decode('utf-8')!r} is UTF-8 but the locale ({sys.getfilesystemencoding()}) is not: run "
             "under a UTF-8 locale (LANG=C.UTF-8) or with PYTHONUTF8=1")
+
+def shown(value) -> str:
+    """A number for a message: a float that is a float32 value (one traversed through ``mi.traverse``, where
+    Mitsuba hands back float32) by the shortest digits that give it back in float32 (``0.9``, not
+    ``0.8999999761581421``); anything else by its ``repr``."""
+    import numpy as np
+
+    if isinstance(value, (float, np.floating)) and not isinstance(value, bool):
+        x = float(value)
+        f = np.float32(x)
+        if x == x and abs(x) != float("inf") and float(f) == x:
+            return repr(float(str(f)))  # NumPy's shortest float32 digits, in Python's float style (1.0, 1e-07)
+        return repr(x)
+    return repr(value)

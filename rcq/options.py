@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rcq.errors import OptionError
+from rcq.errors import OptionError, shown
 from rcq.io import scene as _scene_io
 from rcq.optics import transfer
 from rcq.optics.composite import COMPOSITINGS, ROUNDINGS
@@ -265,7 +265,7 @@ def coerce(opt: Option, value):
         if opt.zero:
             span = f"be 0 ({opt.zero}) or " + span.split(" ", 1)[1]
         why = f": {opt.hi_open}" if opt.hi_open and x >= hi else ""
-        raise OptionError(f"raycast: '{name}' must {span} (got {value!r}){why}")
+        raise OptionError(f"raycast: '{name}' must {span} (got {shown(value)}){why}")
     return int(x) if opt.type == "integer" else x
 
 

@@ -132,3 +132,22 @@ def test_a_scan_scene_names_its_integrator(tmp_path):
     assert main(["scene", str(tmp_path / "s.npy"), "-o", str(tmp_path / "s.xml")]) == 0
     scene = mi.load_file(str(tmp_path / "s.xml"))
     assert "integrator.samples_per_voxel" in mi.traverse(scene).keys()
+
+
+def test_a_traversed_value_is_shown_as_it_was_given():
+    # Mitsuba hands traversed floats back as float32: an optimiser's or a script's 0.9 reached the messages
+    # as 0.8999999761581421 ("window needs lo <= hi (got lo=0.8999999761581421, hi=0.30000001192092896)").
+    # Now a float32 value is shown by the shortest digits that give it back in float32.
+    import rcq.scenes
+
+    scene = mi.load_file(rcq.scenes.path("iso.xml"))
+    params = mi.traverse(scene)
+    params["integrator.tf_lo"], params["integrator.tf_hi"] = 0.9, 0.3
+    with pytest.raises(OptionError) as e:
+        params.update()
+    assert "got lo=0.9, hi=0.3)" in str(e.value), str(e.value)
+    params = mi.traverse(scene)
+    params["integrator.samples_per_voxel"] = 0.1
+    with pytest.raises(OptionError) as e:
+        params.update()
+    assert "(got 0.1)" in str(e.value), str(e.value)

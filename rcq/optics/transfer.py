@@ -43,7 +43,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.backend import device_array
-from rcq.errors import OptionError, read_json
+from rcq.errors import OptionError, read_json, shown
 
 
 def _is_number(x) -> bool:
@@ -312,7 +312,8 @@ class WindowTF:
         # or equal in float32, as the kernel compares them (a traversed end is float32, an XML one float64:
         # 0.6 and 0.6 differ)
         if not (self.lo <= self.hi or np.float32(self.lo) == np.float32(self.hi)):
-            raise OptionError(f"transfer function: window needs lo <= hi (got lo={self.lo}, hi={self.hi})")
+            raise OptionError(f"transfer function: window needs lo <= hi (got lo={shown(self.lo)}, "
+                              f"hi={shown(self.hi)})")
         object.__setattr__(self, "color", tuple(_color3("color", self.color)))
         object.__setattr__(self, "outside_color", tuple(_color3("outside_color", self.outside_color)))
         object.__setattr__(self, "alpha", float(_check_unit("alpha", self.alpha)))
