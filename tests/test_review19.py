@@ -209,7 +209,10 @@ def test_two_threads_rendering_through_one_exact_reference_get_their_own_scenes_
     a thread took the other scene's grids, images off by 0.094 from the serial ones, or two threads read
     grids at once and Dr.Jit stopped one with ``drjit.forward_to(): the argument does not depend on the
     input variable(s)`` (5 runs of 5 failed, the grid search slowed by sleeps). Now the threads take
-    turns in ``sample``: every image is the serial one (3 runs of 3)."""
+    turns in ``sample``: every image is the serial one (3 runs of 3). One thread a scene, as in raycast's
+    test: two threads rendering the *same* scene at once share its film and its sensor's sampler, which
+    Mitsuba's render does not guard for any integrator (the lock in ``sample`` cannot either: a fresh
+    clone's run gave an image 0.031 off with two threads a scene)."""
     import rcq.plugins.exact
 
     rng = np.random.default_rng(23)
@@ -228,10 +231,10 @@ def test_two_threads_rendering_through_one_exact_reference_get_their_own_scenes_
 
     monkeypatch.setattr(rcq.plugins.exact, "find_grids", slow_find)
     exact = mi.load_dict({"type": "rcq_exact"})
-    which = [0, 1, 0, 1]  # two threads a scene
+    which = [0, 1]  # one thread a scene
     images, errors = _render_in_threads([lambda s=scenes[i]: mi.render(s, integrator=exact, seed=0) for i in which],
                                         renders=6)
-    assert errors == [] and len(images) == 24
+    assert errors == [] and len(images) == 12
     for (t, _), img in images.items():
         assert np.abs(img - serial[which[t]]).max() < 1e-6
 
