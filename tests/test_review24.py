@@ -31,6 +31,10 @@ SLAB = """<scene version="3.0.0">
     </shape>
 </scene>
 """
+#: the slab as a scattering medium (albedo 0.5, sigma_t 1): the user's scene of several tests below
+SCATTERING_SLAB = SLAB.replace('<rgb name="albedo" value="0, 0, 0"/>', '<float name="albedo" value="0.5"/>').replace(
+    '<rgb name="sigma_t" value="0.5, 0.5, 0.5"/>', '<float name="sigma_t" value="1"/>')
+
 
 
 def _slab(tmp_path, integrator="volpath", distance=12, width=64, height=48):
@@ -103,8 +107,7 @@ def test_compare_says_raycasts_rows_are_monte_carlo_with_environment_scattering(
     time to RMSE 1e-3 was extrapolated by f as error ~ f^-0.39: f = 855, 3.3 s. Now it says the rows are
     Monte Carlo noise and extrapolates them as 1/sqrt(time): 2.4 s, volpath 21 s, ratio 8.7. The
     absorption-only slab (no sampled scattering) keeps the f law."""
-    xml = SLAB.replace('<rgb name="albedo" value="0, 0, 0"/>', '<float name="albedo" value="0.5"/>')
-    xml = xml.replace('<rgb name="sigma_t" value="0.5, 0.5, 0.5"/>', '<float name="sigma_t" value="1"/>')
+    xml = SCATTERING_SLAB
     path = tmp_path / "scatter.xml"
     path.write_text(xml.format(integrator="path", distance=6, width=16, height=16), encoding="utf-8")
     out = tmp_path / "out"
@@ -338,8 +341,7 @@ def test_sweep_gives_its_mean_difference_over_the_medium_too(tmp_path):
     sphere (a point light) that covers 31.5 % of its 30x40 crop window: results.csv's mean_abs_diff was
     8.2e-4, over the whole frame, the background's zeros included, without a word. Now results.csv/.json
     also give medium_share (0.315) and mean_abs_diff_medium, 2.6e-3 (the frame's mean over the share)."""
-    xml = SLAB.replace('<rgb name="albedo" value="0, 0, 0"/>', '<float name="albedo" value="0.5"/>')
-    xml = xml.replace('<rgb name="sigma_t" value="0.5, 0.5, 0.5"/>', '<float name="sigma_t" value="1"/>')
+    xml = SCATTERING_SLAB
     path = tmp_path / "s.xml"
     path.write_text(xml.format(integrator="raycast", distance=8, width=24, height=16), encoding="utf-8")
     out = tmp_path / "sw"
@@ -382,8 +384,7 @@ def test_sweep_gives_its_rmse_against_the_reference_over_the_medium_too(tmp_path
     scattering cube (26 % of a 24x16 frame): rmse_vs_reference was over the whole frame only (f = 1:
     1.33e-2, f = 4: 6.4e-3). Now also rmse_vs_reference_medium, over the medium's pixels (2.61e-2 and
     1.25e-2: the frame's over sqrt(0.26)), in results.csv/.json and in the progress line."""
-    xml = SLAB.replace('<rgb name="albedo" value="0, 0, 0"/>', '<float name="albedo" value="0.5"/>')
-    xml = xml.replace('<rgb name="sigma_t" value="0.5, 0.5, 0.5"/>', '<float name="sigma_t" value="1"/>')
+    xml = SCATTERING_SLAB
     path = tmp_path / "s.xml"
     path.write_text(xml.format(integrator="raycast", distance=8, width=24, height=16), encoding="utf-8")
     out = tmp_path / "sw"
