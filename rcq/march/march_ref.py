@@ -97,6 +97,19 @@ def adaptive_step_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active, be
 
 def bound_sums_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active, behind: float = 0.0):
     """``(A, B)`` per ray: the error bound is ``A l^2 + B l`` at step l (float64 block walk)."""
+    N = a.shape[0]
+    A, B = np.zeros(N), np.zeros(N)
+    for L, w, r in block_terms_ref(grid, opts, a, b, t0, t1, active, behind):
+        A += w * (r[:, 0] * L + r[:, 1])
+        B += w * (r[:, 2] * L + r[:, 3])
+    return A, B
+
+
+def block_terms_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active, behind: float = 0.0):
+    """The float64 block walk of :func:`bound_sums_ref`, one block of each ray at a time: yields
+    ``(L, w, r)``, the length each ray runs in its current block, the largest transmittance it can have
+    there (0 for a ray that is done, or for a sliver under an eighth of a voxel) and the block's
+    :func:`rcq.march.adaptive.block_rates` row, (N,), (N,) and (N, 5) arrays."""
     from rcq.march.adaptive import block_rates
     from rcq.march.skip import BLOCK
 
@@ -108,7 +121,7 @@ def bound_sums_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active, behin
         inv = np.where(b != 0.0, 1.0 / np.where(b != 0.0, b, 1.0), 0.0)
         nudge = 0.25 / np.max(np.abs(b) * res, axis=1)
     t = t0.copy()
-    A, B, tau = np.zeros(N), np.zeros(N), np.zeros(N)
+    tau = np.zeros(N)
     live = active & (t < t1)
     while live.any():
         p = a + b * np.minimum(t + nudge, t1)[:, None]
@@ -116,16 +129,14 @@ def bound_sums_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active, behin
         plane = np.minimum((blk + (b > 0)) * (BLOCK / res), 1.0)
         t_axis = np.where(b != 0.0, (plane - a) * inv, np.inf)
         t_exit = np.maximum(t_axis.min(axis=1), t + nudge)
-        L = np.minimum(t_exit, t1) - t
+        L = np.where(live, np.minimum(t_exit, t1) - t, 0.0)
         bx, by, bz = blk.astype(np.int64).T
         r = rates[bz, by, bx]
-        w = np.where(L > 0.5 * nudge, np.exp(-tau), 0.0)  # no sliver under an eighth of a voxel
-        A = np.where(live, A + w * (r[:, 0] * L + r[:, 1]), A)
-        B = np.where(live, B + w * (r[:, 2] * L + r[:, 3]), B)
+        w = np.where(live & (L > 0.5 * nudge), np.exp(-tau), 0.0)  # no sliver under an eighth of a voxel
+        yield L, w, r
         tau = np.where(live, tau + r[:, 4] * L, tau)
         t = np.where(live, t_exit, t)
         live &= t < t1
-    return A, B
 
 
 def goss_or_trilinear_ref(rgba: np.ndarray, p: np.ndarray, interpolation: str, wrap: str = "clamp",
