@@ -183,18 +183,25 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 "(its gradient would be 0): differentiable are the grid's sigma_t.data and "
                 f"{', '.join('integrator.' + n for n in sorted(DIFFERENTIABLE))}; disable the others' gradients")
 
+    #: the march's Dr.Jit loop mode in forward mode: None, symbolic (one kernel, as the primal); "evaluated"
+    #: (a kernel per step, what forward mode used before: memory grows with the steps; measured in
+    #: benchmarks/grad_forward_mode.py). Single scattering's march is evaluated whatever this says.
+    forward_loop_mode = None
+
     @_one_thread_at_a_time
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         """Forward mode: the image's derivative along the gradients set on the parameters
-        (``dr.set_grad``), by forward-mode AD through the march (an evaluated loop)."""
+        (``dr.set_grad``), by forward-mode AD through the march (a symbolic loop)."""
         self._refuse_underived(scene, params)
         with dr.suspend_grad():
             film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
             with dr.resume_grad():
                 plan = self.renderer.gradient_plan(scene)
-                # Dr.Jit differentiates a recorded loop forward only where its inputs' tangents exist before
-                # it: the evaluated loop (a kernel per step) carries them. Memory grows with the steps here.
-                plan.loop_mode = "evaluated"
+                # The parameters' tangents exist before the loop is recorded (Mitsuba's render op sets them
+                # before it calls this), so the symbolic loop (one kernel) carries them as the primal's
+                # values; memory does not grow with the steps (forward_loop_mode). A loop inside the loop
+                # (single scattering's shadow march) needs the evaluated loop (MarchPlan.nested_loops).
+                plan.loop_mode = "evaluated" if plan.nested_loops else self.forward_loop_mode
                 L, aovs = self.renderer.sample(scene, ray, mi.Bool(True), sampler, plan=plan)
                 image = self._splat(film, spp, pos, ray, L, weight, aovs)
                 dr.forward_to(image)

@@ -411,8 +411,8 @@ MODES = [
 
 @pytest.mark.parametrize("integrator", MODES, ids=[_id((m, 0, 0)) for m in MODES])
 def test_reverse_through_mi_render_agrees_with_forward_mode(rng, integrator):
-    """dr.backward through mi.render (the replay) against dr.forward through it (forward-mode AD of an
-    evaluated loop: no shared gradient code), along a random direction: <w, J v> = <J^T w, v>. This is the
+    """dr.backward through mi.render (the replay) against dr.forward through it (Dr.Jit's forward-mode AD
+    of the march's loop: no shared gradient code), along a random direction: <w, J v> = <J^T w, v>. This is the
     check of the pre-integrated mode, which the float64 twin does not model."""
     key = KEYS["data"]
     scene, data = _scene(np.random.default_rng(3), integrator)

@@ -62,8 +62,17 @@ class MarchPlan:
     table: object = None
     source: object = None
     skipper: Skipper | None = None
-    #: the loop's Dr.Jit mode: None (symbolic, one kernel) or "evaluated" (forward-mode AD needs it)
+    #: the loop's Dr.Jit mode: None (symbolic, one kernel) or "evaluated" (a kernel per step)
     loop_mode: str | None = None
+
+    @property
+    def nested_loops(self) -> bool:
+        """Whether the march's loop body holds a loop of its own: single scattering's shadow march, or the
+        lazy walk to the next gap (:attr:`rcq.march.skip.Skipper.every_gap`). Dr.Jit's forward-mode AD
+        of a symbolic loop holding another fails there ("tried to forward-propagate derivatives across
+        edge ... outside of the current dr.isolate_grad() scope", Dr.Jit 1.5.0): forward mode runs such a
+        march as an evaluated loop."""
+        return self.source is not None or (self.skipper is not None and bool(getattr(self.skipper, "every_gap", False)))
 
 
 def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool, preintegrated: bool,

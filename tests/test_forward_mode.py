@@ -1,0 +1,158 @@
+r"""Forward mode (``dr.forward_to`` through ``mi.render``) with the march as a symbolic loop.
+
+``RaycastIntegrator.render_forward`` records the march as one symbolic loop, as the primal render
+does; before, it ran an evaluated loop (a kernel per step, its AD graph kept for every step, 6 to 330
+times slower: ``benchmarks/grad_forward_mode.py``). The evaluated loop is kept as
+``forward_loop_mode = "evaluated"``: it is the independent computation these tests compare with (Dr.Jit
+differentiates each of its steps as straight-line code, with no loop to record), beside the replay's
+reverse mode, which shares no gradient code with either: :math:`\langle w, J v\rangle = \langle J^T w,
+v\rangle`.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.march.skip import Skipper
+from tests.conftest import grid_scene
+
+PTS = "0 0.1 0.2 0.9 0.05; 0.35 0.9 0.4 0.1 0.5; 0.7 0.3 0.8 0.5 0.25; 1 0.95 0.9 0.2 0.9"
+SUN = {"type": "directional", "direction": [0.3, -0.5, -1.0], "irradiance": {"type": "rgb", "value": [1.5, 1.4, 1.2]}}
+DATA = "cube.interior_medium.sigma_t.data"
+
+CASES = [
+    # (integrator options, albedo, sun, keys)
+    ({}, 0.0, False, (DATA,)),
+    ({"jitter": True, "termination": 0.2}, 0.0, False, (DATA,)),
+    ({}, 0.6, True, (DATA,)),  # single scattering: the shadow march is a loop inside the loop
+    ({"tf": "linear", "tf_points": PTS}, 0.0, False,
+     (DATA, "integrator.tf_points_color", "integrator.tf_points_alpha")),
+    ({"tf": "linear", "tf_points": PTS, "shading": "phong"}, 0.0, True, (DATA, "integrator.diffuse")),
+    ({"tf": "linear", "tf_points": PTS, "order": "pre", "interpolation": "goss"}, 0.0, False,
+     (DATA, "integrator.tf_points_alpha")),
+    ({"tf": "linear", "tf_points": PTS, "order": "preintegrated"}, 0.0, False, (DATA,)),
+    ({"tf": "linear", "tf_points": PTS, "skip_gaps": 3}, 0.0, False, (DATA,)),
+    ({"tf": "linear", "tf_points": PTS, "every_gap": True}, 0.0, False, (DATA,)),  # the lazy walk: a loop
+]
+
+
+def _id(case):
+    opts, albedo, sun, _ = case
+    return "-".join([f"{k}={v}" for k, v in opts.items() if k != "tf_points"] + (["albedo"] if albedo else [])
+                    + (["sun"] if sun else [])) or "physical"
+
+
+def _scene(integrator, albedo=0.0, sun=False, f=1.0, seed=3):
+    integrator = {k: v for k, v in integrator.items() if k != "every_gap"}
+    data = np.random.default_rng(seed).uniform(0, 1, (6, 7, 8)).astype(np.float32)
+    data[:, :, :2] = 0.0  # an empty slab: skipping has something to skip
+    d = grid_scene(data, integrator={"type": "raycast", "samples_per_voxel": f, **integrator}, res=(10, 8),
+                   env=[0.5, 0.7, 1.0], scale=2.0, albedo=albedo,
+                   to_world=mi.ScalarTransform4f().rotate([0.3, 1.0, 0.2], 25.0).scale([1.0, 0.8, 1.2]))
+    if sun:
+        d["sun"] = SUN
+    return mi.load_dict(d)
+
+
+def _tangents(params, keys, seed=7):
+    rng = np.random.default_rng(seed)
+    out = {}
+    for k in keys:
+        shape = np.array(params[k]).shape
+        out[k] = rng.normal(size=shape).astype(np.float32)
+    return out
+
+
+def _forward(scene, keys, v, mode):
+    type(scene.integrator()).forward_loop_mode = mode
+    try:
+        params = mi.traverse(scene)
+        for k in keys:
+            dr.enable_grad(params[k])
+        params.update()
+        for k in keys:
+            dr.set_grad(params[k], type(params[k])(v[k]))
+        img = mi.render(scene, params=params, seed=4)
+        dr.forward_to(img)
+        return np.array(dr.grad(img), dtype=np.float64)
+    finally:
+        type(scene.integrator()).forward_loop_mode = None
+
+
+@pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
+def test_the_symbolic_loop_gives_the_evaluated_loops_tangent_and_the_replays_adjoint(case, monkeypatch):
+    integrator, albedo, sun, keys = case
+    if integrator.get("every_gap"):  # Skipper.every_gap: a class switch, off by default
+        monkeypatch.setattr(Skipper, "every_gap", True)
+    scene = _scene(integrator, albedo, sun)
+    v = _tangents(mi.traverse(scene), keys)
+    sym = _forward(scene, keys, v, None)
+    ev = _forward(_scene(integrator, albedo, sun), keys, v, "evaluated")
+    assert np.abs(ev).max() > 1e-3, "no tangent to compare"
+    # the same AD operations in a loop recorded once or step by step: float32 rounding of the same sums
+    assert np.abs(sym - ev).max() <= 1e-5 * np.abs(ev).max()
+    # and reverse mode (the replay), <w, J v> = <J^T w, v>
+    scene = _scene(integrator, albedo, sun)
+    params = mi.traverse(scene)
+    for k in keys:
+        dr.enable_grad(params[k])
+    params.update()
+    img = mi.render(scene, params=params, seed=4)
+    w = np.random.default_rng(11).uniform(0, 1, img.shape).astype(np.float32)
+    dr.backward(dr.sum(img * mi.TensorXf(w), axis=None))
+    rev = sum(float(np.sum(np.array(dr.grad(params[k]), np.float64) * v[k])) for k in keys)
+    fwd = float(np.sum(sym * w))
+    scale = sum(float(np.sum(np.abs(np.array(dr.grad(params[k]), np.float64) * v[k]))) for k in keys)
+    assert abs(fwd - rev) <= 1e-4 * scale, (fwd, rev)
+
+
+def test_the_tangent_set_after_the_render_as_mitsubas_tutorial_does():
+    """Mitsuba's forward-mode recipe sets the tangent after ``mi.render`` (``dr.forward(params[key])``, which
+    also propagates it): the render op's forward runs then, and the loop is recorded with the tangent in
+    place. The same tangent image as setting it first."""
+    scene = _scene({"tf": "linear", "tf_points": PTS})
+    params = mi.traverse(scene)
+    dr.enable_grad(params[DATA])
+    params.update()
+    img = mi.render(scene, params=params, seed=4)
+    dr.forward(params[DATA])  # tangent 1 on every voxel
+    after = np.array(dr.grad(img), np.float64)
+    first = _forward(_scene({"tf": "linear", "tf_points": PTS}), (DATA,),
+                     {DATA: np.ones(np.array(params[DATA]).shape, np.float32)}, None)
+    assert np.abs(first).max() > 1e-3
+    assert np.abs(after - first).max() <= 1e-6 * np.abs(first).max()
+
+
+def _kernels(scene, mode):
+    """The kernels Dr.Jit launches for one forward-mode render."""
+    params = mi.traverse(scene)
+    v = {DATA: np.ones(np.array(params[DATA]).shape, np.float32)}
+    dr.kernel_history()  # reading the history clears it
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        _forward(scene, (DATA,), v, mode)
+        history = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    return sum(1 for k in history if k.get("type") == dr.KernelType.JIT)
+
+
+def test_single_scattering_runs_forward_mode_as_an_evaluated_loop():
+    """Dr.Jit 1.5.0 cannot differentiate forward a symbolic loop that holds another (the shadow march):
+    forward mode falls back to the evaluated loop there (``MarchPlan.nested_loops``), so the kernels grow
+    with the steps; without scattering they do not (below)."""
+    ev = [_kernels(_scene({}, 0.6, True, f=f), None) for f in (1.0, 4.0)]
+    assert ev[1] > ev[0] + 10, ev
+
+
+def test_forward_modes_kernels_do_not_grow_with_the_steps():
+    """The symbolic loop is one kernel whatever the number of steps (its memory, the loop state, does not
+    grow with them); the evaluated loop launches one or more kernels per step. From f = 1 to f = 8 (8 times
+    the steps), the symbolic forward mode launches the same number of kernels, the evaluated one more."""
+    sym = [_kernels(_scene({"tf": "linear", "tf_points": PTS}, f=f), None) for f in (1.0, 8.0)]
+    ev = [_kernels(_scene({"tf": "linear", "tf_points": PTS}, f=f), "evaluated") for f in (1.0, 8.0)]
+    assert sym[0] == sym[1], sym
+    assert ev[1] > ev[0] + 20, ev  # the can-fail check of the counter itself
