@@ -270,14 +270,44 @@ def set_variant(variant: str | None = None) -> str:
         )
     if variant.startswith("llvm_"):
         check_llvm()
+    elif not cuda_available():
+        raise BackendError(no_cuda_message(variant, origin))
     try:
         mi.set_variant(variant)
     except Exception as exc:  # Dr.Jit raises ImportError/RuntimeError here
-        hint = FIX_HINT if variant.startswith("llvm_") else (
-            "The CUDA backend needs an NVIDIA GPU and driver; use llvm_ad_rgb on a CPU"
-        )
-        raise BackendError(f"could not start variant {variant!r}{origin}: {str(exc).rstrip('. ')}. {hint}") from exc
+        if variant.startswith("cuda_"):
+            raise BackendError(no_cuda_message(variant, origin, str(exc))) from exc
+        raise BackendError(f"could not start variant {variant!r}{origin}: {str(exc).rstrip('. ')}. "
+                           f"{FIX_HINT}") from exc
     return variant
+
+
+def cpu_twin(variant: str) -> str:
+    """The CPU variant of a CUDA one (``cuda_ad_rgb`` -> ``llvm_ad_rgb``); an LLVM variant itself."""
+    return "llvm_" + variant[len("cuda_"):] if variant.startswith("cuda_") else variant
+
+
+def cuda_available() -> bool:
+    """Whether Dr.Jit's CUDA backend started here (a CUDA driver, ``libcuda.so``, and a device found);
+    False, never an exception or an abort, where either is missing."""
+    try:
+        import drjit as dr
+
+        return bool(dr.has_backend(dr.JitBackend.CUDA))
+    except Exception:  # an old Dr.Jit or a broken driver: not usable
+        return False
+
+
+def no_cuda_message(variant: str, origin: str = "", detail: str = "") -> str:
+    """What to do when ``variant`` (a ``cuda_*`` one) cannot start: the CPU variant to use instead, in the
+    command line's words and in Python's. Dr.Jit's own text (``detail``; "Make sure to call
+    jit_init(JitBackend::CUDA)", an instruction for C++ callers) only in parentheses."""
+    cpu = cpu_twin(variant)
+    seen = f" (Dr.Jit: {detail.strip().rstrip('.')})" if detail else ""
+    return (f"variant {variant!r}{origin} needs an NVIDIA GPU and its CUDA driver (libcuda.so), and Dr.Jit "
+            f"found none on this machine{seen}. Render on the CPU instead: give --variant {cpu} (or leave "
+            f"--variant and $RCQ_VARIANT unset: {DEFAULT_VARIANT} is the default); in Python "
+            f"rcq.set_variant({cpu!r})")
 
 
 #: where Dr.Jit's LLVM backend wants an array that it reads in packets to start (16 float32 lanes)
