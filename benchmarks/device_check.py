@@ -25,7 +25,8 @@ variant cannot start (no GPU: a message naming the dry run).
    (:data:`TF_GRAD_CASES`, the explicit adjoint against AD on the device and against the CPU; one pass
    against two; masked rows against zeroed ones), with skipping against without (1e-5), physical
    absorption's replay by cells (packet and scalar flush) against the CPU's AD; kernels reused for new
-   values of a Phong coefficient and of f.
+   values of a Phong coefficient and of f; forward mode (an evaluated loop) against reverse mode on the
+   device, <w, J v> against <J^T w, v> to 1e-4 sum |g v|.
 3. Timings: image + gradient against a forward render (256^3 at 512^2); the issue's GPU benchmark,
    1024x1024 of a 512^3 grid, post, f = 2, unshaded and shaded, frames per second (median of 10 after a
    warm-up), bricks against row-by-row lookups (issue 19); error_target and the gap variants.
@@ -208,6 +209,44 @@ def _gradient(variant: str, data, res: int, **integ):
         dr.disable_grad(params[key])
         params.update()
     return grad, times["forward"], times["gradient"]
+
+
+def _forward_reverse(variant: str, data, res: int, **integ) -> dict:
+    """Reverse mode (the adjoint replay) against forward mode (AD through an evaluated loop, a kernel per
+    step: no shared gradient code) in sigma_t.data along a random direction v: <w, J v> against
+    <J^T w, v>, and the bound 1e-4 sum |g v| (tests/test_gradients.py's)."""
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+
+    rng = np.random.default_rng(5)
+    d = volume_scene(data, res=res, integrator=_integrator(integ))
+    d["sensor"]["sampler"] = {"type": "stratified", "sample_count": 1, "jitter": False}
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params=params, seed=4)
+    w = rng.uniform(0, 1, img.shape).astype(np.float32)
+    dr.backward(dr.sum(img * mi.TensorXf(w)))
+    g = np.array(dr.grad(params[key]), dtype=np.float64)
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    v = rng.normal(size=g.shape).astype(np.float32)
+    dr.enable_grad(params[key])
+    params.update()
+    dr.set_grad(params[key], mi.TensorXf(v))
+    img = mi.render(scene, params=params, seed=4)
+    dr.forward_to(img)
+    fwd = float(np.sum(np.array(dr.grad(img), dtype=np.float64) * w))
+    rev = float(np.sum(g * v))
+    bound = 1e-4 * float(np.sum(np.abs(g * v)))
+    return {"forward": fwd, "reverse": rev, "bound": bound, "passed": bool(abs(fwd - rev) < bound)}
 
 
 def _absorb_gradient(variant: str, mode: str):
@@ -495,11 +534,16 @@ SCATTER_CASES = ({}, {"env_samples": 0, "shadow_samples_per_voxel": 1.0}, {"env_
 #: reverse mode in sigma_t.data (the adjoint replay), against the CPU's: max |difference| / max |g| below
 GRAD_TOL = 1e-4
 GRAD_CASES = ({"order": "post"}, {"order": "post", "shading": "phong"}, {"order": "pre"},
-              {"order": "pre", "interpolation": "goss"}, {"order": "post", "opacity_unit_distance": 0.05},
-              {"order": "post", "error_target": 1.0 / 255.0})
+              {"order": "pre", "interpolation": "goss"}, {"order": "preintegrated"},
+              {"order": "post", "opacity_unit_distance": 0.05}, {"order": "post", "error_target": 1.0 / 255.0})
 #: reverse mode in the TF's colours and opacities (the explicit adjoint), against AD on the device and the CPU's
 TF_GRAD_CASES = ({"order": "post"}, {"order": "post", "shading": "phong"}, {"order": "pre"},
                  {"order": "pre", "interpolation": "goss"}, {"order": "post", "opacity_unit_distance": 0.05})
+
+#: forward mode (an evaluated loop: a kernel per step) against reverse mode in sigma_t.data, 1e-4 sum |g v|
+#: (one case on a 12^3 grid: its evaluated loop compiles a kernel per step, about 60 distinct ones, 90 on the
+#: 24^3 grid, there 22 s of LLVM compile with a cold cache on a loaded 2-core machine)
+FORWARD_CASES = ({"order": "post"},)
 
 #: options that no case above sets, each with the check that covers it instead
 COVERED_ELSEWHERE = {"volume_tf": "the feature scene 'two volumes, volume_tf'"}
@@ -507,7 +551,8 @@ COVERED_ELSEWHERE = {"volume_tf": "the feature scene 'two volumes, volume_tf'"}
 
 def covered_options() -> set:
     """The raycast options some check of this script sets (the coverage test holds it to rcq.options)."""
-    names = {k for case in (*CASES, *TWIN_CASES, *SCATTER_CASES, *GRAD_CASES, *TF_GRAD_CASES) for k in case}
+    names = {k for case in (*CASES, *TWIN_CASES, *SCATTER_CASES, *GRAD_CASES, *TF_GRAD_CASES, *FORWARD_CASES)
+             for k in case}
     return names | {"samples_per_voxel", "tf", "tf_points", "env_samples"} | set(COVERED_ELSEWHERE)
 
 
@@ -715,6 +760,15 @@ def main(argv=None) -> int:
                               f"{V} one pass, masked rows, {integ}: against zeroed rows {err:.2e}")
         return ok
 
+    def forward_mode():
+        ok = True
+        for integ in FORWARD_CASES:
+            r = _forward_reverse(V, sphere_density(12), res, **integ)  # 12^3: fewer steps, fewer kernels
+            ok &= _record(out, r.pop("passed"), {"forward_vs_reverse": integ, **r},
+                          f"{V} forward mode against reverse mode, {integ}: <w, J v> {r['forward']:.7g}, "
+                          f"<J^T w, v> {r['reverse']:.7g} (bound {r['bound']:.2g})")
+        return ok
+
     def skipping_gradients():
         # gradients keep empty-space skipping where it is exact: with skipping the gradient is the one without
         ok = True
@@ -815,7 +869,7 @@ def main(argv=None) -> int:
                      ("bricked lookup", lambda: _check_packed(V, out)), ("physical scattering", scattering),
                      ("gradients in the grid data", gradients), ("gradients in the TF", tf_gradients),
                      ("gradients with skipping", skipping_gradients), ("absorb gradient by cells", absorb_by_cells),
-                     ("kernel reuse", reuse)):
+                     ("kernel reuse", reuse), ("forward mode", forward_mode)):
         run.section(name, fn)
     for name, fn in (("gradient cost", gradient_cost), ("frame rate", speed), ("empty gaps", gaps),
                      ("TF fit", fitting)):

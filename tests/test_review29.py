@@ -134,8 +134,10 @@ def test_device_check_dry_run_passes_and_writes_to_out(tmp_path):
     """``OUT=... python benchmarks/device_check.py --dry-run``: every check of the GPU check on llvm_ad_rgb at
     tiny sizes (the device's variant against its CPU twin becomes llvm against itself; the march against
     its float64 twin is a real comparison: max |difference| 4.5e-7 to 8.1e-7 measured, tolerance 1e-4).
-    Before: no --dry-run (``--variant llvm_ad_rgb --quick``, 36 checks), results only with --json. Now: 86
-    checks pass, a summary line, the JSON in $OUT/device_check.json without --json."""
+    Before: no --dry-run (``--variant llvm_ad_rgb --quick``, 36 checks), results only with --json. Now: 88
+    checks pass (forward mode against reverse mode among them), a summary line, the JSON in
+    $OUT/device_check.json without --json. Measured: 10 s with Dr.Jit's kernel cache warm, 24 to 50 s of CPU
+    time cold (a loaded 2-core machine)."""
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     proc = subprocess.run([sys.executable, SCRIPT, "--dry-run"], capture_output=True, text=True, timeout=600,
