@@ -287,6 +287,14 @@ def cpu_twin(variant: str) -> str:
     return "llvm_" + variant[len("cuda_"):] if variant.startswith("cuda_") else variant
 
 
+def rgb_variant(variant: str | None) -> str:
+    """The RGB variant of ``variant``'s backend, for refusals of a spectral one: ``cuda_ad_spectral`` ->
+    ``cuda_ad_rgb`` (the GPU kept), ``llvm_ad_spectral_polarized`` -> ``llvm_ad_rgb``; the default otherwise."""
+    if not variant or not variant.startswith(SUPPORTED_PREFIXES) or "_spectral" not in variant:
+        return DEFAULT_VARIANT
+    return variant.split("_spectral")[0] + "_rgb"
+
+
 def cuda_available() -> bool:
     """Whether Dr.Jit's CUDA backend started here (a CUDA driver, ``libcuda.so``, and a device found);
     False, never an exception or an abort, where either is missing."""

@@ -32,6 +32,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq import backend
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
 from rcq.march.adjoint import Replay
@@ -63,8 +64,9 @@ def _rgb_only() -> None:
     if mi.is_spectral:
         raise OptionError(
             f"raycast: variant {mi.variant()!r} is spectral: a transfer function's colours, single scattering "
-            "and back-to-front compositing work in RGB; use an *_rgb or *_mono variant (e.g. llvm_ad_rgb). "
-            "Physical mode without scattering (albedo 0) renders in spectral variants")
+            f"and back-to-front compositing work in RGB; use an *_rgb or *_mono variant (e.g. "
+            f"{backend.rgb_variant(mi.variant())}). Physical mode without scattering (albedo 0) renders in "
+            "spectral variants")
 
 
 def refuse_spectral(opts) -> None:

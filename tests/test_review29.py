@@ -151,3 +151,24 @@ def test_device_check_dry_run_passes_and_writes_to_out(tmp_path):
     twins = [c for c in result["checks"] if "twin" in c]
     assert len(twins) >= 10 and all(c["max_abs_vs_twin"] <= 1e-4 for c in twins), twins
     assert f"{len(result['checks'])} of {len(result['checks'])} checks passed" in proc.stdout
+
+
+def test_spectral_refusal_keeps_the_users_backend(monkeypatch):
+    """A TF scene in ``cuda_ad_spectral`` (a GPU user): before, the refusal said "use an *_rgb or *_mono
+    variant (e.g. llvm_ad_rgb)", i.e. leave the GPU for the CPU. Now it names the RGB variant of the same
+    backend, ``cuda_ad_rgb`` (``llvm_ad_spectral`` still gets ``llvm_ad_rgb``). Shown here with the
+    variant's name and ``mi.is_spectral`` patched (no GPU to start cuda_ad_spectral)."""
+    import mitsuba as mi
+
+    from rcq import renderer
+    from rcq.errors import OptionError
+
+    assert backend.rgb_variant("cuda_ad_spectral") == "cuda_ad_rgb"
+    assert backend.rgb_variant("cuda_ad_spectral_polarized") == "cuda_ad_rgb"
+    assert backend.rgb_variant("llvm_ad_spectral") == "llvm_ad_rgb"
+    assert backend.rgb_variant("scalar_spectral") == "llvm_ad_rgb"
+    monkeypatch.setattr(mi, "is_spectral", True)
+    monkeypatch.setattr(mi, "variant", lambda: "cuda_ad_spectral")
+    with pytest.raises(OptionError) as e:
+        renderer._rgb_only()
+    assert "e.g. cuda_ad_rgb" in str(e.value) and "llvm" not in str(e.value), str(e.value)

@@ -358,8 +358,10 @@ def sample_hg(wi, g: float, u):
 def _color(spec):
     """The variant's spectrum -> ``mi.Color3f`` (mono: grey); spectral variants are refused."""
     if mi.is_spectral:
+        from rcq.backend import rgb_variant
+
         raise OptionError(f"raycast: variant {mi.variant()!r} is spectral: single scattering works in RGB; "
-                          "use an *_rgb or *_mono variant (e.g. llvm_ad_rgb)")
+                          f"use an *_rgb or *_mono variant (e.g. {rgb_variant(mi.variant())})")
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
         v = spec[0] if dr.size_v(spec) == 1 else spec  # a Color1f: its one channel (a Float: itself)
         return mi.Color3f(v, v, v)
