@@ -33,7 +33,8 @@ variant cannot start (no GPU: a message naming the dry run).
 4. Fitting (issue 17): ``rcq.analysis.fit.fit_tf`` on the demo scene (2 views, 64^2, 40 iterations):
    the image MSE must fall by 20x; seconds per iteration.
 
-``--quick``: smaller timing sizes (64^3 at 128^2; fit 32^2, 20 iterations).
+``--quick``: smaller timing sizes (64^3 at 128^2; fit 32^2, 20 iterations). ``--only twin,scatter``: only
+the sections whose names contain one of the words (a rerun of what failed).
 """
 
 from __future__ import annotations
@@ -571,13 +572,16 @@ class _Run:
     """The checks' bookkeeping: each section guarded (an exception is recorded as a failed check with its
     traceback's last line, and the next section runs), the timings skipped once ``budget`` seconds passed."""
 
-    def __init__(self, out, budget: float):
+    def __init__(self, out, budget: float, only=()):
         self.out, self.budget, self.t0, self.ok = out, budget, time.perf_counter(), True
+        self.only = tuple(only)
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
 
     def section(self, name: str, fn, timing: bool = False) -> None:
+        if self.only and not any(word in name for word in self.only):
+            return
         if timing and self.elapsed() > self.budget:
             self.out["skipped"].append(name)
             print(f"{name}: skipped (past the budget of {self.budget:.0f} s)", flush=True)
@@ -629,6 +633,9 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=None, help="timed frames (default 10; 1 with --dry-run)")
     ap.add_argument("--budget", type=float, default=420.0, help="seconds after which the timing sections "
                     "are skipped (the correctness checks always run first; default 420)")
+    ap.add_argument("--only", default=None, help="comma-separated words: run only the sections whose names "
+                    "contain one (e.g. --only twin,scattering to rerun what failed; the names are in the "
+                    "summary's seconds line)")
     ap.add_argument("--json", default=None, help="the results (default $OUT/device_check.json where $OUT is "
                     "set); rewritten after every check")
     args = ap.parse_args(argv)
@@ -665,7 +672,8 @@ def main(argv=None) -> int:
            "checks": [], "timings": [], "skipped": [], "section_seconds": {}, "json_path": json_path}
     if json_path:
         os.makedirs(os.path.dirname(os.path.abspath(json_path)), exist_ok=True)
-    run = _Run(out, args.budget)
+    only = [w.strip() for w in args.only.split(",") if w.strip()] if args.only else []
+    run = _Run(out, args.budget, only)
     small = sphere_density(sizes["grid"])
     res = sizes["image"]
     V = args.variant
