@@ -27,7 +27,9 @@ variant cannot start (no GPU: a message naming the dry run).
    absorption's replay by cells (packet and scalar flush) against the CPU's AD; kernels reused for new
    values of a Phong coefficient and of f; forward mode (an evaluated loop) against reverse mode on the
    device, <w, J v> against <J^T w, v> to 1e-4 sum |g v|.
-3. Timings: image + gradient against a forward render (256^3 at 512^2); the issue's GPU benchmark,
+3. Information: Mitsuba's gridvolume lookup (volpath's, so ``rcq compare``'s reference) with its default
+   ``accel=true`` against ``accel=false`` (on CUDA the texture unit's 8-bit interpolation weights; 0 on
+   LLVM). Timings: image + gradient against a forward render (256^3 at 512^2); the issue's GPU benchmark,
    1024x1024 of a 512^3 grid, post, f = 2, unshaded and shaded, frames per second (median of 10 after a
    warm-up), bricks against row-by-row lookups (issue 19); error_target and the gap variants.
 4. Fitting (issue 17): ``rcq.analysis.fit.fit_tf`` on the demo scene (2 views, 64^2, 40 iterations):
@@ -248,6 +250,29 @@ def _forward_reverse(variant: str, data, res: int, **integ) -> dict:
     rev = float(np.sum(g * v))
     bound = 1e-4 * float(np.sum(np.abs(g * v)))
     return {"forward": fwd, "reverse": rev, "bound": bound, "passed": bool(abs(fwd - rev) < bound)}
+
+
+def _gridvolume_accel(variant: str, data) -> dict:
+    """Mitsuba's own gridvolume lookup (what volpath, and so ``rcq compare``, reads) with its default
+    ``accel=true`` (on CUDA: the hardware texture unit, whose trilinear weights are 8-bit fixed point)
+    and with ``accel=false`` (Dr.Jit's float32 arithmetic, as rcq's lookup): max |difference| and the
+    largest value, at 20000 random points of the unit cube. 0 on LLVM (no texture unit)."""
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(variant)
+    rng = np.random.default_rng(7)
+    u = rng.uniform(0, 1, (3, 20000)).astype(np.float32)
+    it = dr.zeros(mi.Interaction3f, 20000)
+    it.p = mi.Point3f(*[mi.Float(c) for c in u])
+    vals = []
+    for accel in (True, False):
+        vol = mi.load_dict({"type": "gridvolume", "data": mi.TensorXf(data[..., None]), "accel": accel})
+        vals.append(np.array(vol.eval_1(it), dtype=np.float64))
+    return {"max_abs_accel_vs_not": float(abs(vals[0] - vals[1]).max()), "max_value": float(abs(vals[1]).max())}
 
 
 def _absorb_gradient(variant: str, mode: str):
@@ -669,7 +694,7 @@ def main(argv=None) -> int:
            "commit": git_rev(), "variant": args.variant, "reference": ref_variant, "mode": mode,
            "tolerances": {"case_max_abs": CASE_TOL, "twin_max_abs": TWIN_TOL, "twin_jump_fraction": TWIN_JUMPS,
                           "scatter_mean_rel": SCATTER_TOL, "gradient_max_rel": GRAD_TOL},
-           "checks": [], "timings": [], "skipped": [], "section_seconds": {}, "json_path": json_path}
+           "checks": [], "timings": [], "info": [], "skipped": [], "section_seconds": {}, "json_path": json_path}
     if json_path:
         os.makedirs(os.path.dirname(os.path.abspath(json_path)), exist_ok=True)
     only = [w.strip() for w in args.only.split(",") if w.strip()] if args.only else []
@@ -809,6 +834,15 @@ def main(argv=None) -> int:
                           f"{V} two new values of a Phong coefficient / f, {integ}: the same kernels")
         return ok
 
+    def gridvolume_accel():
+        # information, not a check: how far volpath's reference (Mitsuba's gridvolume, accel=true by default)
+        # is from rcq's exact lookup on this device; on CUDA, scenes compared with volpath want accel=false
+        r = _gridvolume_accel(V, small)
+        out["info"].append({"gridvolume_accel": r})
+        print(f"{V} gridvolume eval with accel=true against accel=false: max |difference| "
+              f"{r['max_abs_accel_vs_not']:.2e} (values up to {r['max_value']:.2f})", flush=True)
+        _save(out)
+
     def gradient_cost():
         gn, gres = sizes["gradient"]
         _, t_fwd, t_grad = _gradient(V, sphere_density(gn), gres)
@@ -877,7 +911,7 @@ def main(argv=None) -> int:
                      ("bricked lookup", lambda: _check_packed(V, out)), ("physical scattering", scattering),
                      ("gradients in the grid data", gradients), ("gradients in the TF", tf_gradients),
                      ("gradients with skipping", skipping_gradients), ("absorb gradient by cells", absorb_by_cells),
-                     ("kernel reuse", reuse), ("forward mode", forward_mode)):
+                     ("kernel reuse", reuse), ("forward mode", forward_mode), ("gridvolume accel", gridvolume_accel)):
         run.section(name, fn)
     for name, fn in (("gradient cost", gradient_cost), ("frame rate", speed), ("empty gaps", gaps),
                      ("TF fit", fitting)):

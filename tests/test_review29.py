@@ -148,6 +148,8 @@ def test_device_check_dry_run_passes_and_writes_to_out(tmp_path):
     assert len(result["checks"]) >= 80 and not failed, failed
     assert result["timings"] and not result["skipped"]
     assert result["mode"] == "dry-run" and result["variant"] == result["reference"] == "llvm_ad_rgb"
+    assert result["info"] == [{"gridvolume_accel": {"max_abs_accel_vs_not": 0.0,
+                                                    "max_value": result["info"][0]["gridvolume_accel"]["max_value"]}}]
     twins = [c for c in result["checks"] if "twin" in c]
     assert len(twins) >= 10 and all(c["max_abs_vs_twin"] <= 1e-4 for c in twins), twins
     assert f"{len(result['checks'])} of {len(result['checks'])} checks passed" in proc.stdout
