@@ -42,7 +42,7 @@ variant cannot start (no GPU: a message naming the dry run).
    (:data:`TF_GRAD_CASES`, the explicit adjoint against AD on the device and against the CPU; one pass
    against two; masked rows against zeroed ones), with skipping against without (1e-5), physical
    absorption's replay by cells (packet and scalar flush) against the CPU's AD; kernels reused for new
-   values of a Phong coefficient and of f; forward mode (an evaluated loop) against reverse mode on the
+   values of a Phong coefficient and of f; forward mode (a symbolic loop, as the primal) against reverse mode on the
    device, <w, J v> against <J^T w, v> to 1e-4 sum |g v|.
 3. Information: Mitsuba's gridvolume lookup (volpath's, so ``rcq compare``'s reference) with its default
    ``accel=true`` against ``accel=false`` (on CUDA the texture unit's 8-bit interpolation weights; 0 on
@@ -232,8 +232,8 @@ def _gradient(variant: str, data, res: int, **integ):
 
 
 def _forward_reverse(variant: str, data, res: int, **integ) -> dict:
-    """Reverse mode (the adjoint replay) against forward mode (AD through an evaluated loop, a kernel per
-    step: no shared gradient code) in sigma_t.data along a random direction v: <w, J v> against
+    """Reverse mode (the adjoint replay) against forward mode (Dr.Jit's AD through the march's symbolic loop:
+    no shared gradient code) in sigma_t.data along a random direction v: <w, J v> against
     <J^T w, v>, and the bound 1e-4 sum |g v| (tests/test_gradients.py's)."""
     import drjit as dr
     import mitsuba as mi
@@ -583,9 +583,9 @@ GRAD_CASES = ({"order": "post"}, {"order": "post", "shading": "phong"}, {"order"
 TF_GRAD_CASES = ({"order": "post"}, {"order": "post", "shading": "phong"}, {"order": "pre"},
                  {"order": "pre", "interpolation": "goss"}, {"order": "post", "opacity_unit_distance": 0.05})
 
-#: forward mode (an evaluated loop: a kernel per step) against reverse mode in sigma_t.data, 1e-4 sum |g v|
-#: (one case on a 12^3 grid: its evaluated loop compiles a kernel per step, about 60 distinct ones, 90 on the
-#: 24^3 grid, there 22 s of LLVM compile with a cold cache on a loaded 2-core machine)
+#: forward mode (a symbolic loop: one kernel, as the primal; before session 9 an evaluated loop, a kernel
+#: per step, about 60 distinct ones to compile on a 12^3 grid) against reverse mode in sigma_t.data,
+#: 1e-4 sum |g v| (one case on a 12^3 grid)
 FORWARD_CASES = ({"order": "post"},)
 
 #: options that no case above sets, each with the check that covers it instead
