@@ -4,7 +4,8 @@
     python benchmarks/device_check.py --dry-run  # the same checks on llvm_ad_rgb at tiny sizes (~25 s)
 
 The lent machine (Python 3.12, no Mitsuba, maybe no libLLVM, 64 MiB that travel) needs two things made
-here first, in an ignored folder of the checkout (``echo /.devref/ >> .git/info/exclude``):
+here first, in an ignored folder of the checkout; ``bash benchmarks/device_prepare.sh`` makes both (2.5
+minutes, 33 MiB in ``.devref/``) and prints the device command below:
 
 * the CPU's results at this commit: ``python benchmarks/device_check.py --variant llvm_ad_rgb
   --save-reference .devref/refs.npz`` (the correctness checks only, a minute or two), read there with
