@@ -85,6 +85,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # rendering through one integrator (mi.render(scene, integrator=rc), or one scene's two sensors)
         # take turns while they trace. The kernels are recorded then, and run outside the lock.
         self._lock = threading.RLock()
+        self._rendering = threading.local()  # render()'s depth in this thread (see render)
 
     @property
     def options(self) -> RaycastOptions:
@@ -227,10 +228,29 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     #: tests only: a replay without the colour still to come (to show that the tests detect it)
     _drop_rest = False
 
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        """Mitsuba's render, the rendered sensor noted first (``sample`` sees rays only): order='pre' shades
+        for its direction and an ``rgba`` film's alpha is drawn for its film, also for a camera given to
+        ``mi.render(scene, sensor=cam)`` from outside the scene."""
+        if getattr(self._rendering, "depth", 0):
+            # nanobind dispatches the C++ render (called below) back to this override once: Mitsuba's binding
+            # runs twice nested, each installing its Ctrl-C handler (ScopedSignalHandler)
+            _before_nested_binding()
+            return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
+        with self._lock:
+            self.renderer.sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+            self._rendering.depth = 1
+            _outer_binding_starts()
+            try:
+                return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
+            finally:
+                self._rendering.depth = 0
+                self.renderer.sensor = None
+
     @_one_thread_at_a_time
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium)
-        self.renderer.sensor = None
+        # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium);
+        # the sensor itself is noted by render() (None where sample() is called otherwise)
         L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True)
         return L, valid, aovs
 
@@ -244,6 +264,50 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         opts = self.renderer.options
         lines = [f"  {k} = {_shown(opts.values[k])}" for k in sorted(opts._given)]
         return "RaycastIntegrator[\n" + ",\n".join(lines) + "\n]" if lines else "RaycastIntegrator[]"
+
+
+# Mitsuba's binding of render() keeps the SIGINT handler it replaces in one static variable and puts it back on
+# return. Nested (render() overridden: binding, override, binding), the inner one takes the outer's handler for
+# the previous one: once both returned, Mitsuba's handler stayed installed for good and Ctrl-C was lost (it only
+# logged "Received interrupt signal"). Before the inner binding, the handler in force before the outer one is
+# put back: the inner binding then restores it, and Mitsuba's handler sends Ctrl-C on to it as without rcq.
+_handler = threading.local()
+
+
+def _outer_binding_starts() -> None:
+    """Note the SIGINT disposition before the outer binding installs Mitsuba's (other threads than the main)."""
+    _handler.saved = None
+    if threading.current_thread() is not threading.main_thread():
+        _handler.saved = _sigaction(None)
+
+
+def _before_nested_binding() -> None:
+    """Put back the SIGINT handler in force before the outer binding (see above)."""
+    import signal
+
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.getsignal(signal.SIGINT)
+        if previous is not None:  # None: a handler not set from Python, left as it is
+            signal.signal(signal.SIGINT, previous)
+    elif getattr(_handler, "saved", None) is not None:
+        _sigaction(_handler.saved)
+
+
+def _sigaction(new):
+    """The C-level SIGINT disposition as opaque bytes (``new`` None: read it), or set it to ``new``; None where
+    libc's sigaction cannot be called (Windows: Mitsuba installs no handler there)."""
+    import ctypes
+    import signal
+
+    try:
+        sigaction = ctypes.CDLL(None).sigaction
+    except (OSError, AttributeError):
+        return None
+    if new is None:
+        buf = ctypes.create_string_buffer(512)  # larger than any platform's struct sigaction
+        return buf if sigaction(int(signal.SIGINT), None, buf) == 0 else None
+    sigaction(int(signal.SIGINT), new, None)
+    return new
 
 
 def _shown(value) -> str:

@@ -587,22 +587,21 @@ class VolumeRenderer:
                     f"shading={self.options.shading!r} needs a 'directional' or 'point' "
                     "emitter in the scene (the environment does not light the shading model)"
                 )
-            # the view that order="pre" shades its voxels for: the scene's first sensor's, whatever sensor is
-            # rendered, as the image takes it (Mitsuba's sample() is not told the sensor:
-            # tests/test_review4.py's xfail), so that a gradient is the derivative of the image rendered
-            if scene.sensors():
-                first = scene.sensors()[0]
-                if self.options.order != "pre" and first.class_name() in MANY_VIEWS:
+            # the view that order="pre" shades its voxels for: the rendered sensor's (the plugin's render()
+            # notes it, also a camera given to mi.render from outside the scene), else the scene's first
+            sensor = self._sensor(scene)
+            if sensor is not None:
+                if self.options.order != "pre" and sensor.class_name() in MANY_VIEWS:
                     return lights, (0.0, 0.0, 1.0)  # post-classified: each sample's own ray (as without sensors)
-                return lights, view_direction(scene, first)
-            # a scene without sensors (the camera given to mi.render, as multi-view fits do): post-classified
-            # shading takes each sample's own ray and needs no view; pre-classified has none it could know
+                return lights, view_direction(scene, sensor)
+            # a scene without sensors, its rays traced without mi.render (sample() called directly):
+            # post-classified shading takes each sample's own ray and needs no view; pre-classified has none
             if self.options.order == "pre":
                 raise SceneError(
                     f"order='pre' with shading={self.options.shading!r} shades each voxel once, for the view of "
-                    "the scene's first sensor, and this scene has no sensor (the camera given to mi.render is "
-                    "not told to the integrator): put the sensor in the scene, or use order='post' (each sample "
-                    "shaded for its own ray)")
+                    "the sensor rendered, and none is known (the scene has no sensor and the rays are not "
+                    "traced by mi.render): render with mi.render(scene, sensor=camera), or use order='post' "
+                    "(each sample shaded for its own ray)")
             return lights, (0.0, 0.0, 1.0)
         if any(self.scattering(scene, g) is not None for g in self._grids):
             return scene_lights(scene, "scattering"), (0.0, 0.0, 1.0)

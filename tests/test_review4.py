@@ -56,12 +56,11 @@ def test_the_rendered_sensors_medium_starts_the_ray_inside_not_the_first_sensors
     assert np.abs(np.array(mi.render(first, sensor=0, spp=1)) - expected).max() < 2e-5
 
 
-@pytest.mark.xfail(strict=True, reason="not fixed: Mitsuba's sample() is not told which sensor renders; "
-                   "overriding render() to note it breaks Ctrl-C (tests/test_cli_errors.py's interrupt row)")
 def test_the_pre_classified_shading_takes_the_rendered_sensors_direction():
-    # order="pre" with Phong shades the RGBA grid for scene.sensors()[0]'s direction whatever sensor is
-    # rendered: mi.render(scene, sensor=1) differs from the same camera rendered as the only sensor (the
-    # specular highlight of the other view; max |diff| 0.675 here). Not fixed (see the mark): the lead decides.
+    # order="pre" with Phong shaded the RGBA grid for scene.sensors()[0]'s direction whatever sensor was
+    # rendered: mi.render(scene, sensor=1) differed from the same camera rendered as the only sensor (the
+    # specular highlight of the other view; max |diff| 0.675 here). Now render() notes the sensor (without
+    # losing Ctrl-C: tests/test_review25.py).
     n = 12
     z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1)
     data = np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.06).astype(np.float32)[..., None]

@@ -66,9 +66,9 @@ def view_direction(scene, sensor=0) -> tuple:
     many = MANY_VIEWS.get(sensor.class_name())
     if many is not None:
         raise SceneError(
-            f"order='pre' with shading shades each voxel once, for one view direction (the scene's first "
+            f"order='pre' with shading shades each voxel once, for one view direction (the rendered "
             f"sensor's), and that sensor, {sensor.class_name()}, is {many}, with none: use order='post' (each "
-            "sample shaded for its own ray), or put a camera first among the scene's sensors")
+            "sample shaded for its own ray), or render a camera")
     m = np.array(sensor.world_transform().matrix, dtype=np.float64).reshape(4, 4)
     forward = m[:3, 2] / np.linalg.norm(m[:3, 2])
     return tuple(float(-c) for c in forward)

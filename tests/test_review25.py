@@ -1,0 +1,87 @@
+r"""A Python scripter's review (25th): rcq driven through Mitsuba's own API, as a Mitsuba user scripts it
+(``mi.load_dict``, ``mi.render`` with several sensors and with cameras made outside the scene,
+``mi.traverse`` and ``params.update()``). Each test's docstring says what the user did, what happened
+before the fix and what happens now, with the numbers measured."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import mitsuba as mi
+import numpy as np
+from mitsuba import ScalarTransform4f as T
+
+
+def _blob(n=16, peak=2.0):
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1)
+    return (peak * np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.05)).astype(np.float32)[..., None]
+
+
+def _camera(origin=(0.0, 0.0, 4.0), res=24, pixel_format="rgb", as_dict=False):
+    d = {"type": "perspective", "fov": 40, "to_world": T().look_at(origin=list(origin), target=[0, 0, 0], up=[0, 1, 0]),
+         "film": {"type": "hdrfilm", "width": res, "height": res, "pixel_format": pixel_format,
+                  "rfilter": {"type": "box"}}}
+    return d if as_dict else mi.load_dict(d)
+
+
+def _cube(data=None, to_world=None):
+    return {"type": "cube", "bsdf": {"type": "null"},
+            "interior": {"type": "heterogeneous", "albedo": 0.0,
+                         "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_blob() if data is None else data),
+                                     "to_world": to_world or T().translate(-1).scale(2)}}}
+
+
+def _scene(integrator, sensors=None, **shapes):
+    return mi.load_dict({"type": "scene", "integrator": integrator, **(sensors or {}),
+                         **(shapes or {"cube": _cube()})})
+
+
+PHONG_PRE = {"type": "raycast", "order": "pre", "shading": "phong", "specular": 0.8, "shininess": 8.0,
+             "tf": "linear", "tf_points": "0 0 0 0 0; 0.3 1 0.5 0.2 0.2; 1 1 1 1 0.9"}
+SUN = {"type": "directional", "direction": [0.2, -0.4, -1.0]}
+
+
+def test_pre_classified_phong_shades_for_the_camera_given_to_mi_render():
+    """A user renders one scene (a camera inside it) from a second camera made with mi.load_dict, with
+    order='pre' and Phong shading: ``mi.render(scene, sensor=cam)``. Before: the voxels were shaded for the
+    scene's own camera's direction (max |diff| 0.60 against the same camera as the scene's only sensor: the
+    other view's highlight); a scene without sensors refused the outside camera. Now: the camera rendered is
+    the one shaded for (max |diff| 0), in both scenes, and the scene's own camera again after it."""
+    a, b = (0.0, 0.5, 4.0), (3.5, 1.0, -1.5)
+    with_a = _scene(PHONG_PRE, {"s0": _camera(a, 16, as_dict=True), "sun": SUN}, cube=_cube())
+    alone_b = np.array(mi.render(_scene(PHONG_PRE, {"s0": _camera(b, 16, as_dict=True), "sun": SUN}, cube=_cube()),
+                                 spp=1))
+    assert np.abs(alone_b).max() > 0.05
+    assert np.abs(np.array(mi.render(with_a, sensor=_camera(b, 16), spp=1)) - alone_b).max() < 1e-6
+    no_sensor = _scene(PHONG_PRE, {"sun": SUN}, cube=_cube())
+    assert np.abs(np.array(mi.render(no_sensor, sensor=_camera(b, 16), spp=1)) - alone_b).max() < 1e-6
+    alone_a = np.array(mi.render(_scene(PHONG_PRE, {"s0": _camera(a, 16, as_dict=True), "sun": SUN}, cube=_cube()),
+                                 spp=1))
+    assert np.abs(np.array(mi.render(with_a, spp=1)) - alone_a).max() < 1e-6
+
+
+def test_ctrl_c_still_interrupts_after_renders(tmp_path):
+    """rcq notes the rendered sensor by overriding ``render()``; Mitsuba's binding then runs twice nested
+    (nanobind dispatches its C++ ``render`` back to the override once) and its second SIGINT handler kept
+    the first as the 'previous' one: after one render, Ctrl-C only logged "Received interrupt signal" and
+    was lost (why the override had been taken out). The test: after two renders (one by index, one with a
+    camera object) a SIGINT raises KeyboardInterrupt in the process, as after volpath's renders."""
+    code = (
+        "import signal, rcq, mitsuba as mi, numpy as np\n"
+        "rcq.set_variant('llvm_ad_rgb')\n"
+        "from mitsuba import ScalarTransform4f as T\n"
+        "cam = {'type': 'perspective', 'film': {'type': 'hdrfilm', 'width': 8, 'height': 8}}\n"
+        "s = mi.load_dict({'type': 'scene', 'integrator': {'type': 'raycast'}, 's': cam, 'cube': {'type': 'cube',\n"
+        "    'to_world': T().translate([0, 0, 4]), 'bsdf': {'type': 'null'}, 'interior': {'type': 'heterogeneous',\n"
+        "    'albedo': 0.0, 'sigma_t': {'type': 'gridvolume', 'data': mi.TensorXf(np.ones((4, 4, 4, 1), 'f')),\n"
+        "    'to_world': T().translate([-1, -1, 3]).scale(2)}}}})\n"
+        "mi.render(s, spp=1); mi.render(s, sensor=mi.load_dict(cam), spp=1)\n"
+        "try:\n"
+        "    signal.raise_signal(signal.SIGINT)\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         cwd=tmp_path)
+    assert out.stdout.strip() == "interrupted", (out.stdout, out.stderr[-2000:])
+
