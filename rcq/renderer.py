@@ -1124,22 +1124,23 @@ class VolumeRenderer:
                 raise OptionError("opacity_aov needs compositing='front_to_back' (back to front keeps no A)")
             aovs = [1.0 - T]
         if alpha:
-            return L, aovs, self.alpha_mask(scene, T, active, sampler)
+            return L, aovs, self.alpha_mask(scene, T, active, sampler, self.sensor)
         return L, aovs
 
     @staticmethod
-    def alpha_mask(scene, T, active, sampler):
+    def alpha_mask(scene, T, active, sampler, sensor=None):
         """The sample's ``valid`` mask, which Mitsuba's render averages into an alpha channel (A of an
         ``rgba`` or ``luminance_alpha`` film), by volpath's rule: every sample where the scene has an
         environment emitter (it is seen through the volume), else the samples whose ray meets the volume,
         drawn with the volume's opacity 1 - T as probability (volpath's: a real interaction), so that A's
         expectation is the opacity that the ``opacity_aov`` gives exactly. Back to front (no T) or without a
-        sampler: every sample."""
+        sampler: every sample. ``sensor``: the one rendered (its film says whether A is kept; None: unknown,
+        then any of the scene's films, and a scene without sensors draws)."""
         if scene.environment() is not None or T is None or sampler is None:
             return mi.Bool(active)
-        sensors = scene.sensors()
-        if sensors and not any(mi.has_flag(s.film().flags(), mi.FilmFlags.Alpha) for s in sensors):
-            return mi.Bool(active)  # no film takes A: no draw (a camera given to mi.render: one is drawn)
+        films = [sensor.film()] if sensor is not None else [s.film() for s in scene.sensors()]
+        if films and not any(mi.has_flag(f.flags(), mi.FilmFlags.Alpha) for f in films):
+            return mi.Bool(active)  # no film takes A: no draw
         return mi.Bool(active) & (sampler.next_1d(active) < 1.0 - T)
 
     def aov_names(self) -> list[str]:

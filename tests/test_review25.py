@@ -45,7 +45,7 @@ SUN = {"type": "directional", "direction": [0.2, -0.4, -1.0]}
 def test_pre_classified_phong_shades_for_the_camera_given_to_mi_render():
     """A user renders one scene (a camera inside it) from a second camera made with mi.load_dict, with
     order='pre' and Phong shading: ``mi.render(scene, sensor=cam)``. Before: the voxels were shaded for the
-    scene's own camera's direction (max |diff| 0.60 against the same camera as the scene's only sensor: the
+    scene's own camera's direction (max |diff| 0.86 against the same camera as the scene's only sensor: the
     other view's highlight); a scene without sensors refused the outside camera. Now: the camera rendered is
     the one shaded for (max |diff| 0), in both scenes, and the scene's own camera again after it."""
     a, b = (0.0, 0.5, 4.0), (3.5, 1.0, -1.5)
@@ -85,3 +85,22 @@ def test_ctrl_c_still_interrupts_after_renders(tmp_path):
                          cwd=tmp_path)
     assert out.stdout.strip() == "interrupted", (out.stdout, out.stderr[-2000:])
 
+
+
+def test_alpha_of_a_camera_given_to_mi_render_is_the_volumes_opacity():
+    """A user renders a scene whose own camera has an 'rgb' film from a camera of their own with an 'rgba'
+    film (``mi.render(scene, sensor=cam)``), to composite the volume over a background. Before: A was 1 in
+    every pixel (mean 1.0; the draw of A was skipped since no film *of the scene* keeps alpha); volpath gives
+    mean 0.0732. Now: A as for the same camera inside the scene (mean 0.0720 at 64 spp, 0 outside the
+    volume), and the scene's own rgb camera still renders 3 channels."""
+    scene = _scene({"type": "raycast"}, {"s0": _camera(as_dict=True)})
+    out = np.array(mi.render(scene, sensor=_camera(pixel_format="rgba"), spp=64))
+    inside = np.array(mi.render(_scene({"type": "raycast"}, {"s0": _camera(pixel_format="rgba", as_dict=True)}),
+                                spp=64))
+    assert out.shape[-1] == 4
+    assert np.array_equal(out[..., 3], inside[..., 3])
+    assert out[..., 3].min() == 0.0 and 0.03 < out[..., 3].mean() < 0.15
+    volpath = np.array(mi.render(_scene({"type": "volpath"}, {"s0": _camera(as_dict=True)}),
+                                 sensor=_camera(pixel_format="rgba"), spp=64))
+    assert abs(out[..., 3].mean() - volpath[..., 3].mean()) < 0.01
+    assert np.array(mi.render(scene, spp=1)).shape[-1] == 3
