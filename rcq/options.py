@@ -170,7 +170,7 @@ OPTIONS: tuple[Option, ...] = (
            "the distance, in world units, that a TF's opacities are given per (VTK's and Slicer's scalar "
            "opacity unit distance): a sample of length l gets 1 - (1 - alpha)^(l/u); 0 = h, the voxel length "
            "(the default: TF opacities per voxel length). TF modes with opacity correction only",
-           lo=1e-6, hi=1e6, zero="the voxel length h", affects=frozenset({"table", "skip"})),
+           lo=1e-6, hi=1e6, zero="the voxel length h", affects=frozenset({"table", "skip"}), traverse=True),
     Option("volume_tf", "string", None,
            "several volumes: a JSON object from a volume's shape id to its own TF options (`tf` and `tf_*`, "
            "or a `.json` TF file name), replacing the integrator's TF for that volume; the others use the "

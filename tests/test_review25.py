@@ -8,9 +8,13 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
+import pytest
 from mitsuba import ScalarTransform4f as T
+
+from rcq.errors import OptionError
 
 
 def _blob(n=16, peak=2.0):
@@ -104,3 +108,54 @@ def test_alpha_of_a_camera_given_to_mi_render_is_the_volumes_opacity():
                                  sensor=_camera(pixel_format="rgba"), spp=64))
     assert abs(out[..., 3].mean() - volpath[..., 3].mean()) < 0.01
     assert np.array(mi.render(scene, spp=1)).shape[-1] == 3
+
+
+def _kernels(render) -> set:
+    """The hashes of the JIT kernels that ``render()`` launches (evaluated)."""
+    dr.kernel_history()
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+        dr.eval(render())
+        dr.sync_thread()
+        return {h["hash"] for h in dr.kernel_history((dr.KernelType.JIT,))}
+
+
+WINDOW = {"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 0.9, "tf_alpha": 0.3}
+
+
+@pytest.mark.parametrize("order", ["post", "preintegrated"])
+def test_opacity_unit_distance_is_traversed_validated_and_keeps_the_kernel(order):
+    """A user animates the TF's opacity unit (VTK's ScalarOpacityUnitDistance) between frames, as the other
+    options: ``params['integrator.opacity_unit_distance'] = 0.5; params.update()``. Before: KeyError
+    (mi.traverse had no such key; only set_options reached it). Now: the key exists, the image equals a
+    scene loaded with that value (max |diff| 0), the same compiled kernel renders it, and a refused value
+    (-1, or any in physical mode) raises XML's OptionError and leaves the option as it was."""
+    from tests.conftest import grid_scene
+
+    data = np.random.default_rng(3).uniform(0, 1, (8, 8, 8)).astype(np.float32)
+    scene = mi.load_dict(grid_scene(data, integrator={**WINDOW, "order": order}, res=(16, 16)))
+    before = _kernels(lambda: mi.render(scene, spp=1)) | _kernels(lambda: mi.render(scene, spp=1))
+    params = mi.traverse(scene)
+    key = "integrator.opacity_unit_distance"
+    assert float(params[key][0]) == 0.0
+    assert params.flags(key) & mi.ParamFlags.NonDifferentiable
+    params[key] = 0.5
+    params.update()
+    assert scene.integrator().options.opacity_unit_distance == 0.5
+    assert _kernels(lambda: mi.render(scene, spp=1)) <= before  # no kernel that the renders before had not
+    other = mi.load_dict(grid_scene(data, integrator={**WINDOW, "order": order, "opacity_unit_distance": 0.5},
+                                    res=(16, 16)))
+    first = np.array(mi.render(scene, spp=1))
+    assert np.abs(first - np.array(mi.render(other, spp=1))).max() == 0.0
+    assert np.abs(first - np.array(mi.render(mi.load_dict(grid_scene(data, integrator={**WINDOW, "order": order},
+                                                                      res=(16, 16))), spp=1))).max() > 1e-3
+    params[key] = -1.0
+    with pytest.raises(OptionError, match=r"'opacity_unit_distance' must be 0 \(the voxel length h\) or in "):
+        params.update()
+    assert scene.integrator().options.opacity_unit_distance == 0.5
+    assert float(mi.traverse(scene)[key][0]) == 0.5
+    physical = mi.load_dict(grid_scene(data, res=(16, 16)))
+    p = mi.traverse(physical)
+    p[key] = 2.0
+    with pytest.raises(OptionError, match="physical mode"):
+        p.update()
+    assert physical.integrator().options.opacity_unit_distance == 0.0
