@@ -188,10 +188,8 @@ def test_a_scene_without_sensors_renders_phong_with_the_camera_given_to_mi_rende
     ("'NoneType' object has no attribute 'traverse'"): the view of pre-classified shading was read from a
     sensor that is not there, whatever the order. Post-classified shading takes each sample's own ray: now
     its image and data gradient equal the same scene's with the camera inside it (the same kernels: 1e-6).
-    Pre-classified shading has no view it could know (Mitsuba's ``sample`` is not told the camera): refused by
-    a SceneError naming the options and what to do."""
-    from rcq.errors import SceneError
-
+    Pre-classified shading shades for the camera rendered (raycast's ``render()`` notes it): its image equals
+    the same scene's with the camera inside it too (it was refused by a SceneError before that)."""
     d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "termination": 0.0, "shading": "phong"}, sun=True)
     no_sensor = {k: v for k, v in d.items() if k != "sensor"}
     camera = mi.load_dict(d["sensor"])
@@ -210,10 +208,11 @@ def test_a_scene_without_sensors_renders_phong_with_the_camera_given_to_mi_rende
     expected = _grad(d, [DATA], w)
     assert np.abs(g - expected).max() <= 1e-6 * np.abs(expected).max()
     pre = mi.load_dict({**no_sensor, "integrator": {**d["integrator"], "order": "pre"}})
-    with pytest.raises(Exception) as e:
-        mi.render(pre, sensor=camera)
-    assert isinstance(_innermost(e.value), SceneError)
-    assert "order='pre' with shading='phong'" in str(_innermost(e.value)) and "no sensor" in str(_innermost(e.value))
+    pre_inside = mi.load_dict({**d, "integrator": {**d["integrator"], "order": "pre"}})
+    with dr.suspend_grad():
+        img = np.array(mi.render(pre, sensor=camera, seed=0))
+        ref = np.array(mi.render(pre_inside, seed=0))
+    assert np.abs(ref).max() > 0.1 and np.abs(img - ref).max() <= 1e-6
 
 
 PTS6 = "0.0 0.1 0.2 0.9 0.1; 0.2 0.5 0.5 0.5 0.2; 0.35 0.9 0.4 0.1 0.5; 0.5 0.8 0.7 0.6 0.6; 0.7 0.3 0.3 0.3 0.4; " \
