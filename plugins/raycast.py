@@ -236,13 +236,20 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             # nanobind dispatches the C++ render (called below) back to this override once: Mitsuba's binding
             # runs twice nested, each installing its Ctrl-C handler (ScopedSignalHandler)
             _before_nested_binding()
-            return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
+            return super().render(scene, sensor, seed, spp, develop, evaluate)
         with self._lock:
             self.renderer.sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+            # a gradient the scene cannot have (several volumes, fixed point...): refused before the forward
+            # render, not at dr.backward after it
+            try:
+                self.renderer.check_gradients(scene)
+            except Exception:
+                self.renderer.sensor = None
+                raise
             self._rendering.depth = 1
             _outer_binding_starts()
             try:
-                return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
+                return super().render(scene, sensor, seed, spp, develop, evaluate)
             finally:
                 self._rendering.depth = 0
                 self.renderer.sensor = None

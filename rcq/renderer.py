@@ -97,6 +97,11 @@ def _to_spectrum(color):
 _SENSORS = object()
 
 
+#: what to change where a gradient is asked of a scene with several volumes
+_SEVERAL_VOLUMES_HINT = ("render one volume per scene for gradients (the others in a scene of their own), or "
+                         "disable the gradients to render this scene: dr.disable_grad(params[key]); params.update()")
+
+
 class _Given:
     """A cache that holds one given value whatever the key (:meth:`VolumeRenderer.gradient_plan`)."""
 
@@ -691,8 +696,8 @@ class VolumeRenderer:
                     if asked:
                         raise OptionError(
                             f"gradients of a scene with several volumes are not supported (the volume "
-                            f"{g.shape_id!r} has gradients enabled on its {', '.join(map(repr, asked))}): render one "
-                            "volume per scene")
+                            f"{g.shape_id!r} has gradients enabled on its {', '.join(map(repr, asked))}): "
+                            + _SEVERAL_VOLUMES_HINT)
             for key in ("sigma_t.data", "sigma_t.value.value", "scale"):
                 if key in params and dr.grad_enabled(params[key]):
                     out[key] = params[key]
@@ -722,25 +727,9 @@ class VolumeRenderer:
         with the TF attached (:meth:`_classified_for_gradient`: the forward render's, where the TF's
         adjoint through the classification is written out and needs only its values)."""
         inputs = self.gradient_inputs(scene) if inputs is None else inputs
-        opts = self.options
-        _check_differentiable(opts, inputs)
+        opts = self.gradient_options(scene, inputs)
         grids = self.grids(scene)
         grid = grids[0]
-        if len(grids) > 1 or len(grid.shapes) > 1:
-            raise OptionError("gradients of a scene with several volumes (or one medium in several shapes) "
-                              "are not supported: render one volume per scene for gradients")
-        if opts.for_volume(grid.shape_id) is not opts:  # volume_tf gives the one volume its own TF
-            asked = [k for k in TF_ARRAYS if k in inputs]
-            if asked:
-                raise OptionError(
-                    f"a gradient is asked of {', '.join('integrator.' + k for k in asked)}, but 'volume_tf' gives "
-                    f"the volume {grid.shape_id!r} its own TF: the integrator's TF does not reach the image; put "
-                    "the TF on the integrator (no volume_tf) to differentiate it")
-            opts = opts.for_volume(grid.shape_id)  # the TF the image is rendered with
-        _check_tf_arrays(opts, inputs)
-        if "sigma_t.value.value" in inputs:
-            raise OptionError("gradients of a homogeneous medium's sigma_t are not supported: use a "
-                              "'gridvolume' sigma_t (one voxel is enough)")
         with dr.resume_grad():
             lookup = grid.lookup
             if "sigma_t.data" in inputs:
@@ -769,6 +758,39 @@ class VolumeRenderer:
             plan = make_plan(agrid, aopts, self._volume_lights(grid, lights), view, scatter=self.scattering(scene),
                              caches=caches, behind=self.behind(scene, grids))
         return plan
+
+    def gradient_options(self, scene, inputs: dict):
+        """The options a gradient of ``inputs`` (:meth:`gradient_inputs`) is taken with (the volume's own TF,
+        ``volume_tf``), after the checks that refuse it with an OptionError naming what to change."""
+        opts = self.options
+        _check_differentiable(opts, inputs)
+        grids = self.grids(scene)
+        grid = grids[0]
+        if len(grids) > 1 or len(grid.shapes) > 1:
+            asked = f" (gradients enabled on {', '.join(map(repr, sorted(inputs)))})" if inputs else ""
+            raise OptionError("gradients of a scene with several volumes (or one medium in several shapes) "
+                              f"are not supported{asked}: " + _SEVERAL_VOLUMES_HINT)
+        if opts.for_volume(grid.shape_id) is not opts:  # volume_tf gives the one volume its own TF
+            asked = [k for k in TF_ARRAYS if k in inputs]
+            if asked:
+                raise OptionError(
+                    f"a gradient is asked of {', '.join('integrator.' + k for k in asked)}, but 'volume_tf' gives "
+                    f"the volume {grid.shape_id!r} its own TF: the integrator's TF does not reach the image; put "
+                    "the TF on the integrator (no volume_tf) to differentiate it")
+            opts = opts.for_volume(grid.shape_id)  # the TF the image is rendered with
+        _check_tf_arrays(opts, inputs)
+        if "sigma_t.value.value" in inputs:
+            raise OptionError("gradients of a homogeneous medium's sigma_t are not supported: use a "
+                              "'gridvolume' sigma_t (one voxel is enough)")
+        return opts
+
+    def check_gradients(self, scene) -> None:
+        """Before the forward render (the plugin's render()): where a parameter the image depends on has
+        gradients enabled, the OptionError that the gradient (dr.backward, dr.forward) would raise, now,
+        instead of after the whole forward render."""
+        inputs = self.gradient_inputs(scene)
+        if inputs:
+            self.gradient_options(scene, inputs)
 
     def _classified_for_gradient(self, scene, inputs):
         """The forward render's classified grid (detached, cached: the image's own values) where a

@@ -311,9 +311,13 @@ def test_settings_without_a_derivative_say_what_to_change(rng, change, match):
     params = mi.traverse(scene)
     dr.enable_grad(params[KEYS["data"]])
     params.update()
-    img = mi.render(scene, params=params)
-    with pytest.raises(OptionError, match=match):
-        dr.backward(img)
+    # refused at mi.render, before the forward render (not at dr.backward after it: tests/test_review25.py)
+    with pytest.raises(RuntimeError) as info:
+        mi.render(scene, params=params)
+    cause = info.value
+    while cause.__cause__ is not None or cause.__context__ is not None:
+        cause = cause.__cause__ or cause.__context__
+    assert isinstance(cause, OptionError) and match in str(cause), cause
 
 
 def test_the_scale_derivative_is_the_data_derivative_weighed_by_the_data(rng):

@@ -44,6 +44,7 @@ def _scene(integrator, sensors=None, **shapes):
 PHONG_PRE = {"type": "raycast", "order": "pre", "shading": "phong", "specular": 0.8, "shininess": 8.0,
              "tf": "linear", "tf_points": "0 0 0 0 0; 0.3 1 0.5 0.2 0.2; 1 1 1 1 0.9"}
 SUN = {"type": "directional", "direction": [0.2, -0.4, -1.0]}
+SKY = {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}
 
 
 def test_pre_classified_phong_shades_for_the_camera_given_to_mi_render():
@@ -159,3 +160,62 @@ def test_opacity_unit_distance_is_traversed_validated_and_keeps_the_kernel(order
     with pytest.raises(OptionError, match="physical mode"):
         p.update()
     assert physical.integrator().options.opacity_unit_distance == 0.0
+
+
+def _cause(exc):
+    """The innermost exception (mi.render wraps an integrator's error in Dr.Jit's custom-op error)."""
+    while exc.__cause__ is not None or exc.__context__ is not None:
+        exc = exc.__cause__ or exc.__context__
+    return exc
+
+
+def _two_volumes(integrator, shared=False):
+    def cube(x, medium):
+        return {"type": "cube", "bsdf": {"type": "null"}, "to_world": T().translate([x, 0, 0]).scale(0.5),
+                "interior": medium}
+
+    def medium(x):
+        return {"type": "heterogeneous", "albedo": 0.0,
+                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_blob()),
+                            "to_world": T().translate([x - 0.5, -0.5, -0.5])}}
+    if shared:  # one medium in two shapes (two cubes would be merged into one mesh by Mitsuba)
+        shapes = {"med": {**medium(-0.6), "id": "med"}, "a": cube(-0.6, {"type": "ref", "id": "med"}),
+                  "b": {"type": "sphere", "center": [0.6, 0, 0], "radius": 0.4, "bsdf": {"type": "null"},
+                        "interior": {"type": "ref", "id": "med"}}}
+    else:
+        shapes = {"a": cube(-0.6, medium(-0.6)), "b": cube(0.6, medium(0.6))}
+    return _scene(integrator, {"s0": _camera(res=16, as_dict=True), "sky": SKY}, **shapes)
+
+
+@pytest.mark.parametrize("case", ["data", "tf", "shared", "one volume, fixed point"])
+def test_a_gradient_the_scene_cannot_have_is_refused_at_the_forward_render(case):
+    """A user enables a gradient in a scene with two volumes (on one's ``sigma_t.data``, or on the TF's
+    opacities), or in a scene whose one medium two shapes hold, or on a setting without a derivative
+    (``accumulation_bits=12``), and runs ``img = mi.render(scene, params=params); dr.backward(loss(img))``.
+    Before: the forward render ran in full (0.34 s for 64^2 x 4 spp) and the OptionError came only at
+    dr.backward. Now: mi.render raises it at once, saying what to change; with the gradient disabled the same
+    scene renders."""
+    tf = {"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 1 1 0.5"}
+    if case == "one volume, fixed point":
+        scene = _scene({"type": "raycast", "accumulation_bits": 12}, {"s0": _camera(res=16, as_dict=True),
+                                                                       "sky": SKY})
+        key, said = "cube.interior_medium.sigma_t.data", "accumulation_bits=0"
+    else:
+        scene = _two_volumes({"type": "raycast", **(tf if case == "tf" else {})}, shared=case == "shared")
+        key = "integrator.tf_points_alpha" if case == "tf" else next(
+            k for k in mi.traverse(scene).keys() if k.endswith("sigma_t.data"))
+        said = "several volumes"
+    params = mi.traverse(scene)
+    dr.enable_grad(params[key])
+    params.update()
+    with pytest.raises(Exception) as info:
+        mi.render(scene, params=params, spp=1)
+    cause = _cause(info.value)
+    assert isinstance(cause, OptionError) and said in str(cause), cause
+    if said == "several volumes":
+        assert "dr.disable_grad" in str(cause) and "one volume per scene" in str(cause), cause
+    dr.disable_grad(params[key])
+    params.update()
+    img = np.array(mi.render(scene, params=params, spp=1))
+    assert img.max() == 1.0 and img.min() < 0.9  # the sky, and the volume in front of it
+
