@@ -219,3 +219,24 @@ def test_a_gradient_the_scene_cannot_have_is_refused_at_the_forward_render(case)
     img = np.array(mi.render(scene, params=params, spp=1))
     assert img.max() == 1.0 and img.min() < 0.9  # the sky, and the volume in front of it
 
+
+def test_an_empty_grid_given_through_params_update_is_refused_by_name():
+    """A script replaces the grid through ``params[...sigma_t.data] = mi.TensorXf(np.ones((0, 5, 6, 1)))``
+    (an empty crop of a scan) and renders. Before: a raw Dr.Jit error from rcq's placement probe
+    ("UInt.__floordiv__(): ... operands have incompatible sizes! (sizes: 0, 1)"; volpath fails with
+    "jit_var(r0): unknown variable!"). Now a SceneError names the parameter and what it must hold; the
+    scene renders again once a grid with voxels is given back."""
+    from rcq.errors import SceneError
+
+    scene = _scene({"type": "raycast"}, {"s0": _camera(res=8, as_dict=True), "sky": SKY})
+    params = mi.traverse(scene)
+    key = "cube.interior_medium.sigma_t.data"
+    params[key] = mi.TensorXf(np.ones((0, 5, 6, 1), np.float32))
+    params.update()
+    with pytest.raises(Exception) as info:
+        mi.render(scene, spp=1)
+    cause = _cause(info.value)
+    assert isinstance(cause, SceneError) and "'sigma_t' grid is empty (shape (0, 5, 6, 1))" in str(cause), cause
+    params[key] = mi.TensorXf(_blob(8))
+    params.update()
+    assert np.array(mi.render(scene, spp=1)).min() < 0.9

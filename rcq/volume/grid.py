@@ -554,6 +554,9 @@ def _grid_of(shape, data_format: str) -> Grid:
             "(a scalar field). Select one channel when writing the .vol file, or give "
             f"mi.traverse's '...sigma_t.data' a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})."
         )
+    if 0 in data.shape[:3]:  # an empty tensor given through params.update() (XML cannot make one)
+        raise SceneError(f"the 'sigma_t' grid is empty (shape {tuple(data.shape)}): give mi.traverse's "
+                         "'...sigma_t.data' a (Z, Y, X, 1) tensor with at least one voxel along each axis")
     data = data[..., 0]
     _check_finite(data)
     albedo, albedo_rgb = _albedo(params, None)
