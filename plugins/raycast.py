@@ -238,7 +238,11 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             _before_nested_binding()
             return super().render(scene, sensor, seed, spp, develop, evaluate)
         with self._lock:
-            self.renderer.sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+            sensors = scene.sensors()
+            if isinstance(sensor, int):  # an index out of range: Mitsuba's own error (super().render)
+                self.renderer.sensor = sensors[sensor] if 0 <= sensor < len(sensors) else None
+            else:
+                self.renderer.sensor = sensor
             # a gradient the scene cannot have (several volumes, fixed point...): refused before the forward
             # render, not at dr.backward after it
             try:

@@ -240,3 +240,12 @@ def test_an_empty_grid_given_through_params_update_is_refused_by_name():
     params[key] = mi.TensorXf(_blob(8))
     params.update()
     assert np.array(mi.render(scene, spp=1)).min() < 0.9
+
+
+def test_a_sensor_index_out_of_range_gets_mitsubas_message():
+    """``scene.integrator().render(scene, 5)`` on a scene with one sensor. Before (with render() noting the
+    sensor): a bare "IndexError: list index out of range". Now Mitsuba's own message, as volpath gives it:
+    "Scene::render(): sensor index 5 is out of bounds!"."""
+    scene = _scene({"type": "raycast"}, {"s0": _camera(res=8, as_dict=True)})
+    with pytest.raises(RuntimeError, match="sensor index 5 is out of bounds"):
+        scene.integrator().render(scene, 5)
