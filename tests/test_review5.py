@@ -125,8 +125,13 @@ def test_volume_tf_on_the_one_volume_is_the_gradients_tf(extra):
     g = _grad(d, [data_key], w)
     assert np.abs(g).max() > 0.1
     assert _rel(g, _grad(same, [data_key], w)) < 1e-6
-    with pytest.raises(OptionError, match=r"integrator.tf_points_alpha, but 'volume_tf' gives the volume 'cube'"):
+    with pytest.raises(RuntimeError) as info:  # by mi.render, before the forward render (tests/test_review25.py)
         _grad(d, [ALPHA], w)
+    cause = info.value
+    while cause.__cause__ is not None or cause.__context__ is not None:
+        cause = cause.__cause__ or cause.__context__
+    assert isinstance(cause, OptionError), cause
+    assert "integrator.tf_points_alpha, but 'volume_tf' gives the volume 'cube'" in str(cause), cause
 
 
 def _rss_mib() -> float:
