@@ -39,6 +39,10 @@ TF_KINDS = ("none", "linear", "window", "levoy")
 #: raycast still carries: refused like any unknown option, with a hint.
 PATH_TRACER_OPTIONS = ("max_depth", "rr_depth", "hide_emitters")
 
+#: Properties that Mitsuba's own Integrator and SamplingIntegrator read from every sampling integrator's
+#: XML (``src/render/integrator.cpp``; volpath takes them): left to them, not raycast options.
+SAMPLING_INTEGRATOR_PROPERTIES = ("samples_per_pass", "timeout", "block_size")
+
 #: The caches that depend on options (see :meth:`RaycastOptions.key`).
 CACHES = ("classified", "table", "skip")
 _TF = frozenset({"classified", "table", "skip"})
@@ -302,7 +306,7 @@ class RaycastOptions:
     @classmethod
     def parse(cls, props) -> "RaycastOptions":
         """From a ``mi.Properties`` (or any mapping with ``keys()`` and ``[]``)."""
-        return cls(**{k: props[k] for k in props.keys()})
+        return cls(**{k: props[k] for k in props.keys() if k not in SAMPLING_INTEGRATOR_PROPERTIES})
 
     def __getattr__(self, name):
         try:

@@ -249,3 +249,22 @@ def test_a_sensor_index_out_of_range_gets_mitsubas_message():
     scene = _scene({"type": "raycast"}, {"s0": _camera(res=8, as_dict=True)})
     with pytest.raises(RuntimeError, match="sensor index 5 is out of bounds"):
         scene.integrator().render(scene, 5)
+
+
+@pytest.mark.parametrize("base", [{"samples_per_pass": 2}, {"timeout": 60.0}, {"block_size": 16}])
+def test_mitsubas_own_sampling_integrator_properties_are_taken(base):
+    """A Mitsuba user's integrator dict carries the properties every SamplingIntegrator reads
+    (``samples_per_pass``, ``timeout``, ``block_size``: Mitsuba's base classes read them, volpath takes them),
+    switched to ``raycast``. Before: refused at load, "raycast: unknown option(s) 'samples_per_pass'". Now
+    they are left to Mitsuba's base class: with ``timeout`` or ``block_size`` the image is bit for bit the
+    one without; ``samples_per_pass=2`` renders 8 spp in 4 passes (mean within 0.005 of one pass: other
+    pixel positions)."""
+    def render(extra):
+        return np.array(mi.render(_scene({"type": "raycast", **extra}, {"s0": _camera(as_dict=True), "sky": SKY}),
+                                  spp=8, seed=3))
+    plain, img = render({}), render(base)
+    assert img.min() < 0.9
+    if "samples_per_pass" in base:
+        assert abs(img.mean() - plain.mean()) < 0.005
+    else:
+        assert np.array_equal(img, plain)
