@@ -37,7 +37,7 @@ TF_KINDS = ("none", "linear", "window", "levoy")
 
 #: Options of Mitsuba's path tracers (``path``, ``volpath``, ``prbvolpath``) that a scene switched from them to
 #: raycast still carries: refused like any unknown option, with a hint.
-PATH_TRACER_OPTIONS = ("max_depth", "rr_depth", "hide_emitters")
+PATH_TRACER_OPTIONS = ("max_depth", "rr_depth")
 
 #: Properties that Mitsuba's own Integrator and SamplingIntegrator read from every sampling integrator's
 #: XML (``src/render/integrator.cpp``; volpath takes them): left to them, not raycast options.
@@ -183,6 +183,11 @@ OPTIONS: tuple[Option, ...] = (
     Option("opacity_aov", "boolean", False,
            "also output the volume's opacity 1 - T as a channel after R, G, B (and an `rgba` film's A, which is "
            "Mitsuba's: README, \"What raycast reads\")"),
+    Option("hide_emitters", "boolean", False,
+           "as volpath's: the emitters seen directly (the environment behind and through the volume) are left "
+           "out of the image, which holds the volume's own light (TF colours, or the light it scatters); an "
+           "`rgba` film's A is then the volume's opacity (volpath's rule without an environment). The "
+           "environment still lights the volume"),
     Option("error_target", "float", 0.0,
            "0 = the uniform rate `samples_per_voxel`; > 0: the largest error of a pixel against the converged "
            "image, in output units (1/255 = one 8-bit LSB): each ray's step is chosen from a bound on the "

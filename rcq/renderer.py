@@ -855,7 +855,8 @@ class VolumeRenderer:
                 seed = ray_seed(sampler, active)
             plans = [self._with_environment(p, scene, ray, sampler, active, seed) for p in plans]
         plan = plans[0]
-        L_env = self._environment_radiance(scene, ray, active)
+        # hide_emitters: the environment seen directly is left out (volpath's depth 0); it still scatters
+        L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, active)
         back_to_front = self.options.compositing == "back_to_front"
         bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
         jitter = None
@@ -1146,19 +1147,20 @@ class VolumeRenderer:
                 raise OptionError("opacity_aov needs compositing='front_to_back' (back to front keeps no A)")
             aovs = [1.0 - T]
         if alpha:
-            return L, aovs, self.alpha_mask(scene, T, active, sampler, self.sensor)
+            return L, aovs, self.alpha_mask(scene, T, active, sampler, self.sensor, self.options.hide_emitters)
         return L, aovs
 
     @staticmethod
-    def alpha_mask(scene, T, active, sampler, sensor=None):
+    def alpha_mask(scene, T, active, sampler, sensor=None, hide_emitters=False):
         """The sample's ``valid`` mask, which Mitsuba's render averages into an alpha channel (A of an
         ``rgba`` or ``luminance_alpha`` film), by volpath's rule: every sample where the scene has an
         environment emitter (it is seen through the volume), else the samples whose ray meets the volume,
         drawn with the volume's opacity 1 - T as probability (volpath's: a real interaction), so that A's
         expectation is the opacity that the ``opacity_aov`` gives exactly. Back to front (no T) or without a
         sampler: every sample. ``sensor``: the one rendered (its film says whether A is kept; None: unknown,
-        then any of the scene's films, and a scene without sensors draws)."""
-        if scene.environment() is not None or T is None or sampler is None:
+        then any of the scene's films, and a scene without sensors draws). ``hide_emitters``: the environment
+        is not seen (volpath's rule as without one)."""
+        if (scene.environment() is not None and not hide_emitters) or T is None or sampler is None:
             return mi.Bool(active)
         films = [sensor.film()] if sensor is not None else [s.film() for s in scene.sensors()]
         if films and not any(mi.has_flag(f.flags(), mi.FilmFlags.Alpha) for f in films):

@@ -268,3 +268,28 @@ def test_mitsubas_own_sampling_integrator_properties_are_taken(base):
         assert abs(img.mean() - plain.mean()) < 0.005
     else:
         assert np.array_equal(img, plain)
+
+
+@pytest.mark.parametrize("albedo", [0.0, 0.5])
+def test_hide_emitters_as_volpath_takes_it(albedo):
+    """A volpath user composites a volume over their own background: ``hide_emitters=True`` and an ``rgba``
+    film, then switches the integrator to raycast. Before: refused at load ("'hide_emitters': a path
+    tracer's option ... remove it"). Now as volpath (256 spp): the sky is left out of the image (RGB mean 0
+    for an absorbing volume, volpath 0; the light the volume scatters alone for albedo 0.5, volpath 0.027)
+    and A is the volume's opacity (mean 0.072, volpath 0.0717) where it was 1 everywhere with the sky. The
+    sky still lights the volume."""
+    cube = _cube()
+    cube["interior"]["albedo"] = albedo
+    cam = {"s0": _camera(pixel_format="rgba", as_dict=True), "sky": SKY}
+
+    def render(integrator):
+        return np.array(mi.render(_scene(integrator, cam, cube=cube), spp=256))
+    rc, vp = render({"type": "raycast", "hide_emitters": True}), render({"type": "volpath", "max_depth": 2,
+                                                                          "hide_emitters": True})
+    shown = render({"type": "raycast"})
+    assert shown[..., 3].min() == 1.0 and shown[..., :3].max() == 1.0
+    assert abs(rc[..., 3].mean() - vp[..., 3].mean()) < 0.005 and rc[..., 3].min() == 0.0
+    if albedo == 0.0:
+        assert rc[..., :3].max() == 0.0 and vp[..., :3].max() == 0.0
+    else:
+        assert 0.01 < rc[..., :3].mean() and abs(rc[..., :3].mean() - vp[..., :3].mean()) < 0.003

@@ -255,7 +255,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
-    volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth})
+    hide = bool(probe.renderer.options.hide_emitters)  # volpath leaves the sky out too
+    volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth, "hide_emitters": hide})
     result: dict = {"scene": scene_path, "res": res, "albedo": albedo, "volpath_max_depth": max_depth,
                     "key": render_key(scene_path, scene, defines, integrator=probe,
                                       extra={"quick": quick, "volpath": str(volpath)})}
@@ -375,7 +376,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
 
     # 3. multiple scattering left out
     if scattering:
-        full = io.colour(render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1}),
+        full = io.colour(render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1,
+                                                                "hide_emitters": hide}),
                                 spp=spp_vp * (2 if quick else 4), seed=77))  # an rgba film's alpha is no light
         tick()
         single = vp.mean(axis=0)  # render_batches' RGB
