@@ -129,6 +129,14 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             if gone:  # a SceneParameters taken before set_options changed the TF's kind
                 raise OptionError(f"raycast: {', '.join(map(repr, gone))} belong to options no longer in force "
                                   f"(now traversed: {', '.join(sorted(current))}); call mi.traverse(scene) again")
+            published = getattr(self, "_published", {})
+            stale = [k for k in keys if k in published and np.shape(published[k]) != np.shape(current[k])]
+            if stale:  # a SceneParameters taken before set_options gave the TF another number of points
+                for k in stale:
+                    mi.set_property(traversed[k], _to_mitsuba(published[k]))
+                raise OptionError(f"raycast: {', '.join(map(repr, stale))} were taken before set_options changed the "
+                                  f"TF's points ({len(published[stale[0]])} then, {len(current[stale[0]])} now); "
+                                  "call mi.traverse(scene) again")
             try:
                 changed = {k: _from_mitsuba(traversed[k], current[k], k) for k in keys}
                 self.renderer.options = self.options.with_traversed(changed)

@@ -293,3 +293,28 @@ def test_hide_emitters_as_volpath_takes_it(albedo):
         assert rc[..., :3].max() == 0.0 and vp[..., :3].max() == 0.0
     else:
         assert 0.01 < rc[..., :3].mean() and abs(rc[..., :3].mean() - vp[..., :3].mean()) < 0.003
+
+
+def test_tf_arrays_taken_before_set_options_gave_new_points_say_to_traverse_again():
+    """``params = mi.traverse(scene)`` on a 3-point linear TF, then ``set_options(tf_points=<4 points>)``, then
+    ``params['integrator.tf_points_alpha'] = [0, .1, .2]; params.update()`` (a script that mixes both ways).
+    Before: "'tf_points_alpha' must keep the shape (4,) (got (3,)); give a new 'tf_points' to change it",
+    which blames the 3 values the user rightly gave for the TF they traversed. Now the OptionError says the
+    parameters were taken before set_options changed the TF's points and to call mi.traverse(scene) again;
+    the options stay as set_options left them, and a fresh traversal takes 4 values. A wrong count on fresh
+    parameters keeps its message."""
+    pts3 = "0 0 0 0 0; 0.5 1 1 1 .3; 1 1 1 1 .5"
+    scene = _scene({"type": "raycast", "tf": "linear", "tf_points": pts3}, {"s0": _camera(res=8, as_dict=True)})
+    params = mi.traverse(scene)
+    scene.integrator().set_options(tf_points="0 0 0 0 0; 0.3 1 1 1 .2; 0.6 1 1 1 .3; 1 1 1 1 .5")
+    params["integrator.tf_points_alpha"] = mi.Float([0, .1, .2])
+    with pytest.raises(OptionError, match=r"taken before set_options.*call mi.traverse\(scene\) again"):
+        params.update()
+    np.testing.assert_allclose(scene.integrator().options.tf.points[:, 4], [0, .2, .3, .5], atol=1e-7)
+    fresh = mi.traverse(scene)
+    fresh["integrator.tf_points_alpha"] = mi.Float([0, .1, .2, .4])
+    fresh.update()
+    np.testing.assert_allclose(scene.integrator().options.tf.points[:, 4], [0, .1, .2, .4], atol=1e-7)
+    fresh["integrator.tf_points_alpha"] = mi.Float([0, .1, .2])
+    with pytest.raises(OptionError, match=r"must keep the shape \(4,\) \(got \(3,\)\)"):
+        fresh.update()
