@@ -85,6 +85,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # rendering through one integrator (mi.render(scene, integrator=rc), or one scene's two sensors)
         # take turns while they trace. The kernels are recorded then, and run outside the lock.
         self._lock = threading.RLock()
+        self._rendering = threading.local()  # render()'s depth in this thread (see render)
 
     @property
     def options(self) -> RaycastOptions:
@@ -128,6 +129,14 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             if gone:  # a SceneParameters taken before set_options changed the TF's kind
                 raise OptionError(f"raycast: {', '.join(map(repr, gone))} belong to options no longer in force "
                                   f"(now traversed: {', '.join(sorted(current))}); call mi.traverse(scene) again")
+            published = getattr(self, "_published", {})
+            stale = [k for k in keys if k in published and np.shape(published[k]) != np.shape(current[k])]
+            if stale:  # a SceneParameters taken before set_options gave the TF another number of points
+                for k in stale:
+                    mi.set_property(traversed[k], _to_mitsuba(published[k]))
+                raise OptionError(f"raycast: {', '.join(map(repr, stale))} were taken before set_options changed the "
+                                  f"TF's points ({len(published[stale[0]])} then, {len(current[stale[0]])} now); "
+                                  "call mi.traverse(scene) again")
             try:
                 changed = {k: _from_mitsuba(traversed[k], current[k], k) for k in keys}
                 self.renderer.options = self.options.with_traversed(changed)
@@ -234,10 +243,40 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     #: tests only: a replay without the colour still to come (to show that the tests detect it)
     _drop_rest = False
 
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        """Mitsuba's render, the rendered sensor noted first (``sample`` sees rays only): order='pre' shades
+        for its direction and an ``rgba`` film's alpha is drawn for its film, also for a camera given to
+        ``mi.render(scene, sensor=cam)`` from outside the scene."""
+        if getattr(self._rendering, "depth", 0):
+            # nanobind dispatches the C++ render (called below) back to this override once: Mitsuba's binding
+            # runs twice nested, each installing its Ctrl-C handler (ScopedSignalHandler)
+            _before_nested_binding()
+            return super().render(scene, sensor, seed, spp, develop, evaluate)
+        with self._lock:
+            sensors = scene.sensors()
+            if isinstance(sensor, int):  # an index out of range: Mitsuba's own error (super().render)
+                self.renderer.sensor = sensors[sensor] if 0 <= sensor < len(sensors) else None
+            else:
+                self.renderer.sensor = sensor
+            # a gradient the scene cannot have (several volumes, fixed point...): refused before the forward
+            # render, not at dr.backward after it
+            try:
+                self.renderer.check_gradients(scene)
+            except Exception:
+                self.renderer.sensor = None
+                raise
+            self._rendering.depth = 1
+            _outer_binding_starts()
+            try:
+                return super().render(scene, sensor, seed, spp, develop, evaluate)
+            finally:
+                self._rendering.depth = 0
+                self.renderer.sensor = None
+
     @_one_thread_at_a_time
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium)
-        self.renderer.sensor = None
+        # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium);
+        # the sensor itself is noted by render() (None where sample() is called otherwise)
         L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True)
         return L, valid, aovs
 
@@ -251,6 +290,50 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         opts = self.renderer.options
         lines = [f"  {k} = {_shown(opts.values[k])}" for k in sorted(opts._given)]
         return "RaycastIntegrator[\n" + ",\n".join(lines) + "\n]" if lines else "RaycastIntegrator[]"
+
+
+# Mitsuba's binding of render() keeps the SIGINT handler it replaces in one static variable and puts it back on
+# return. Nested (render() overridden: binding, override, binding), the inner one takes the outer's handler for
+# the previous one: once both returned, Mitsuba's handler stayed installed for good and Ctrl-C was lost (it only
+# logged "Received interrupt signal"). Before the inner binding, the handler in force before the outer one is
+# put back: the inner binding then restores it, and Mitsuba's handler sends Ctrl-C on to it as without rcq.
+_handler = threading.local()
+
+
+def _outer_binding_starts() -> None:
+    """Note the SIGINT disposition before the outer binding installs Mitsuba's (other threads than the main)."""
+    _handler.saved = None
+    if threading.current_thread() is not threading.main_thread():
+        _handler.saved = _sigaction(None)
+
+
+def _before_nested_binding() -> None:
+    """Put back the SIGINT handler in force before the outer binding (see above)."""
+    import signal
+
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.getsignal(signal.SIGINT)
+        if previous is not None:  # None: a handler not set from Python, left as it is
+            signal.signal(signal.SIGINT, previous)
+    elif getattr(_handler, "saved", None) is not None:
+        _sigaction(_handler.saved)
+
+
+def _sigaction(new):
+    """The C-level SIGINT disposition as opaque bytes (``new`` None: read it), or set it to ``new``; None where
+    libc's sigaction cannot be called (Windows: Mitsuba installs no handler there)."""
+    import ctypes
+    import signal
+
+    try:
+        sigaction = ctypes.CDLL(None).sigaction
+    except (OSError, AttributeError):
+        return None
+    if new is None:
+        buf = ctypes.create_string_buffer(512)  # larger than any platform's struct sigaction
+        return buf if sigaction(int(signal.SIGINT), None, buf) == 0 else None
+    sigaction(int(signal.SIGINT), new, None)
+    return new
 
 
 def _shown(value) -> str:

@@ -37,7 +37,11 @@ TF_KINDS = ("none", "linear", "window", "levoy")
 
 #: Options of Mitsuba's path tracers (``path``, ``volpath``, ``prbvolpath``) that a scene switched from them to
 #: raycast still carries: refused like any unknown option, with a hint.
-PATH_TRACER_OPTIONS = ("max_depth", "rr_depth", "hide_emitters")
+PATH_TRACER_OPTIONS = ("max_depth", "rr_depth")
+
+#: Properties that Mitsuba's own Integrator and SamplingIntegrator read from every sampling integrator's
+#: XML (``src/render/integrator.cpp``; volpath takes them): left to them, not raycast options.
+SAMPLING_INTEGRATOR_PROPERTIES = ("samples_per_pass", "timeout", "block_size")
 
 #: The caches that depend on options (see :meth:`RaycastOptions.key`).
 CACHES = ("classified", "table", "skip")
@@ -170,7 +174,7 @@ OPTIONS: tuple[Option, ...] = (
            "the distance, in world units, that a TF's opacities are given per (VTK's and Slicer's scalar "
            "opacity unit distance): a sample of length l gets 1 - (1 - alpha)^(l/u); 0 = h, the voxel length "
            "(the default: TF opacities per voxel length). TF modes with opacity correction only",
-           lo=1e-6, hi=1e6, zero="the voxel length h", affects=frozenset({"table", "skip"})),
+           lo=1e-6, hi=1e6, zero="the voxel length h", affects=frozenset({"table", "skip"}), traverse=True),
     Option("volume_tf", "string", None,
            "several volumes: a JSON object from a volume's shape id to its own TF options (`tf` and `tf_*`, "
            "or a `.json` TF file name), replacing the integrator's TF for that volume; the others use the "
@@ -179,6 +183,11 @@ OPTIONS: tuple[Option, ...] = (
     Option("opacity_aov", "boolean", False,
            "also output the volume's opacity 1 - T as a channel after R, G, B (and an `rgba` film's A, which is "
            "Mitsuba's: README, \"What raycast reads\")"),
+    Option("hide_emitters", "boolean", False,
+           "as volpath's: the emitters seen directly (the environment behind and through the volume) are left "
+           "out of the image, which holds the volume's own light (TF colours, or the light it scatters); an "
+           "`rgba` film's A is then the volume's opacity (volpath's rule without an environment). The "
+           "environment still lights the volume"),
     Option("error_target", "float", 0.0,
            "0 = the uniform rate `samples_per_voxel`; > 0: the largest error of a pixel against the converged "
            "image, in output units (1/255 = one 8-bit LSB): each ray's step is chosen from a bound on the "
@@ -302,7 +311,7 @@ class RaycastOptions:
     @classmethod
     def parse(cls, props) -> "RaycastOptions":
         """From a ``mi.Properties`` (or any mapping with ``keys()`` and ``[]``)."""
-        return cls(**{k: props[k] for k in props.keys()})
+        return cls(**{k: props[k] for k in props.keys() if k not in SAMPLING_INTEGRATOR_PROPERTIES})
 
     def __getattr__(self, name):
         try:

@@ -99,6 +99,11 @@ def _to_spectrum(color):
 _SENSORS = object()
 
 
+#: what to change where a gradient is asked of a scene with several volumes
+_SEVERAL_VOLUMES_HINT = ("render one volume per scene for gradients (the others in a scene of their own), or "
+                         "disable the gradients to render this scene: dr.disable_grad(params[key]); params.update()")
+
+
 class _Given:
     """A cache that holds one given value whatever the key (:meth:`VolumeRenderer.gradient_plan`)."""
 
@@ -589,22 +594,21 @@ class VolumeRenderer:
                     f"shading={self.options.shading!r} needs a 'directional' or 'point' "
                     "emitter in the scene (the environment does not light the shading model)"
                 )
-            # the view that order="pre" shades its voxels for: the scene's first sensor's, whatever sensor is
-            # rendered, as the image takes it (Mitsuba's sample() is not told the sensor:
-            # tests/test_review4.py's xfail), so that a gradient is the derivative of the image rendered
-            if scene.sensors():
-                first = scene.sensors()[0]
-                if self.options.order != "pre" and first.class_name() in MANY_VIEWS:
+            # the view that order="pre" shades its voxels for: the rendered sensor's (the plugin's render()
+            # notes it, also a camera given to mi.render from outside the scene), else the scene's first
+            sensor = self._sensor(scene)
+            if sensor is not None:
+                if self.options.order != "pre" and sensor.class_name() in MANY_VIEWS:
                     return lights, (0.0, 0.0, 1.0)  # post-classified: each sample's own ray (as without sensors)
-                return lights, view_direction(scene, first)
-            # a scene without sensors (the camera given to mi.render, as multi-view fits do): post-classified
-            # shading takes each sample's own ray and needs no view; pre-classified has none it could know
+                return lights, view_direction(scene, sensor)
+            # a scene without sensors, its rays traced without mi.render (sample() called directly):
+            # post-classified shading takes each sample's own ray and needs no view; pre-classified has none
             if self.options.order == "pre":
                 raise SceneError(
                     f"order='pre' with shading={self.options.shading!r} shades each voxel once, for the view of "
-                    "the scene's first sensor, and this scene has no sensor (the camera given to mi.render is "
-                    "not told to the integrator): put the sensor in the scene, or use order='post' (each sample "
-                    "shaded for its own ray)")
+                    "the sensor rendered, and none is known (the scene has no sensor and the rays are not "
+                    "traced by mi.render): render with mi.render(scene, sensor=camera), or use order='post' "
+                    "(each sample shaded for its own ray)")
             return lights, (0.0, 0.0, 1.0)
         if any(self.scattering(scene, g) is not None for g in self._grids):
             return scene_lights(scene, "scattering"), (0.0, 0.0, 1.0)
@@ -694,8 +698,8 @@ class VolumeRenderer:
                     if asked:
                         raise OptionError(
                             f"gradients of a scene with several volumes are not supported (the volume "
-                            f"{g.shape_id!r} has gradients enabled on its {', '.join(map(repr, asked))}): render one "
-                            "volume per scene")
+                            f"{g.shape_id!r} has gradients enabled on its {', '.join(map(repr, asked))}): "
+                            + _SEVERAL_VOLUMES_HINT)
             for key in ("sigma_t.data", "sigma_t.value.value", "scale"):
                 if key in params and dr.grad_enabled(params[key]):
                     out[key] = params[key]
@@ -725,25 +729,9 @@ class VolumeRenderer:
         with the TF attached (:meth:`_classified_for_gradient`: the forward render's, where the TF's
         adjoint through the classification is written out and needs only its values)."""
         inputs = self.gradient_inputs(scene) if inputs is None else inputs
-        opts = self.options
-        _check_differentiable(opts, inputs)
+        opts = self.gradient_options(scene, inputs)
         grids = self.grids(scene)
         grid = grids[0]
-        if len(grids) > 1 or len(grid.shapes) > 1:
-            raise OptionError("gradients of a scene with several volumes (or one medium in several shapes) "
-                              "are not supported: render one volume per scene for gradients")
-        if opts.for_volume(grid.shape_id) is not opts:  # volume_tf gives the one volume its own TF
-            asked = [k for k in TF_ARRAYS if k in inputs]
-            if asked:
-                raise OptionError(
-                    f"a gradient is asked of {', '.join('integrator.' + k for k in asked)}, but 'volume_tf' gives "
-                    f"the volume {grid.shape_id!r} its own TF: the integrator's TF does not reach the image; put "
-                    "the TF on the integrator (no volume_tf) to differentiate it")
-            opts = opts.for_volume(grid.shape_id)  # the TF the image is rendered with
-        _check_tf_arrays(opts, inputs)
-        if "sigma_t.value.value" in inputs:
-            raise OptionError("gradients of a homogeneous medium's sigma_t are not supported: use a "
-                              "'gridvolume' sigma_t (one voxel is enough)")
         with dr.resume_grad():
             lookup = grid.lookup
             if "sigma_t.data" in inputs:
@@ -772,6 +760,39 @@ class VolumeRenderer:
             plan = make_plan(agrid, aopts, self._volume_lights(grid, lights), view, scatter=self.scattering(scene),
                              caches=caches, behind=self.behind(scene, grids))
         return plan
+
+    def gradient_options(self, scene, inputs: dict):
+        """The options a gradient of ``inputs`` (:meth:`gradient_inputs`) is taken with (the volume's own TF,
+        ``volume_tf``), after the checks that refuse it with an OptionError naming what to change."""
+        opts = self.options
+        _check_differentiable(opts, inputs)
+        grids = self.grids(scene)
+        grid = grids[0]
+        if len(grids) > 1 or len(grid.shapes) > 1:
+            asked = f" (gradients enabled on {', '.join(map(repr, sorted(inputs)))})" if inputs else ""
+            raise OptionError("gradients of a scene with several volumes (or one medium in several shapes) "
+                              f"are not supported{asked}: " + _SEVERAL_VOLUMES_HINT)
+        if opts.for_volume(grid.shape_id) is not opts:  # volume_tf gives the one volume its own TF
+            asked = [k for k in TF_ARRAYS if k in inputs]
+            if asked:
+                raise OptionError(
+                    f"a gradient is asked of {', '.join('integrator.' + k for k in asked)}, but 'volume_tf' gives "
+                    f"the volume {grid.shape_id!r} its own TF: the integrator's TF does not reach the image; put "
+                    "the TF on the integrator (no volume_tf) to differentiate it")
+            opts = opts.for_volume(grid.shape_id)  # the TF the image is rendered with
+        _check_tf_arrays(opts, inputs)
+        if "sigma_t.value.value" in inputs:
+            raise OptionError("gradients of a homogeneous medium's sigma_t are not supported: use a "
+                              "'gridvolume' sigma_t (one voxel is enough)")
+        return opts
+
+    def check_gradients(self, scene) -> None:
+        """Before the forward render (the plugin's render()): where a parameter the image depends on has
+        gradients enabled, the OptionError that the gradient (dr.backward, dr.forward) would raise, now,
+        instead of after the whole forward render."""
+        inputs = self.gradient_inputs(scene)
+        if inputs:
+            self.gradient_options(scene, inputs)
 
     def _classified_for_gradient(self, scene, inputs):
         """The forward render's classified grid (detached, cached: the image's own values) where a
@@ -836,7 +857,8 @@ class VolumeRenderer:
                 seed = ray_seed(sampler, active)
             plans = [self._with_environment(p, scene, ray, sampler, active, seed) for p in plans]
         plan = plans[0]
-        L_env = self._environment_radiance(scene, ray, active)
+        # hide_emitters: the environment seen directly is left out (volpath's depth 0); it still scatters
+        L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, active)
         back_to_front = self.options.compositing == "back_to_front"
         bg = _to_color(L_env) if (back_to_front and L_env is not None) else None
         jitter = None
@@ -1127,22 +1149,24 @@ class VolumeRenderer:
                 raise OptionError("opacity_aov needs compositing='front_to_back' (back to front keeps no A)")
             aovs = [1.0 - T]
         if alpha:
-            return L, aovs, self.alpha_mask(scene, T, active, sampler)
+            return L, aovs, self.alpha_mask(scene, T, active, sampler, self.sensor, self.options.hide_emitters)
         return L, aovs
 
     @staticmethod
-    def alpha_mask(scene, T, active, sampler):
+    def alpha_mask(scene, T, active, sampler, sensor=None, hide_emitters=False):
         """The sample's ``valid`` mask, which Mitsuba's render averages into an alpha channel (A of an
         ``rgba`` or ``luminance_alpha`` film), by volpath's rule: every sample where the scene has an
         environment emitter (it is seen through the volume), else the samples whose ray meets the volume,
         drawn with the volume's opacity 1 - T as probability (volpath's: a real interaction), so that A's
         expectation is the opacity that the ``opacity_aov`` gives exactly. Back to front (no T) or without a
-        sampler: every sample."""
-        if scene.environment() is not None or T is None or sampler is None:
+        sampler: every sample. ``sensor``: the one rendered (its film says whether A is kept; None: unknown,
+        then any of the scene's films, and a scene without sensors draws). ``hide_emitters``: the environment
+        is not seen (volpath's rule as without one)."""
+        if (scene.environment() is not None and not hide_emitters) or T is None or sampler is None:
             return mi.Bool(active)
-        sensors = scene.sensors()
-        if sensors and not any(mi.has_flag(s.film().flags(), mi.FilmFlags.Alpha) for s in sensors):
-            return mi.Bool(active)  # no film takes A: no draw (a camera given to mi.render: one is drawn)
+        films = [sensor.film()] if sensor is not None else [s.film() for s in scene.sensors()]
+        if films and not any(mi.has_flag(f.flags(), mi.FilmFlags.Alpha) for f in films):
+            return mi.Bool(active)  # no film takes A: no draw
         return mi.Bool(active) & (sampler.next_1d(active) < 1.0 - T)
 
     def aov_names(self) -> list[str]:
