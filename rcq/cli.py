@@ -654,7 +654,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("scene", help="a physical-mode scene (no TF), e.g. absorb or scatter (bundled) or an XML file")
     c.add_argument("-o", "--output", required=True, help="output folder")
     c.add_argument("--res", type=_positive, default=48,
-                   help="image size (default 48; a crop window of the film is scaled with it)")
+                   help="the film's longer side in pixels, its aspect ratio kept (default 48; a crop window of the "
+                        "film is scaled with it)")
     c.add_argument("--quick", action="store_true", help="fewer settings and samples")
     c.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene defaults")
     c.add_argument("--raycast", action="append", metavar="OPTION=VALUE",

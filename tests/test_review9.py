@@ -281,10 +281,11 @@ def test_compares_image_size_keeps_the_films_crop_window_in_place(tmp_path):
     crop = ('<integer name="crop_offset_x" value="16"/><integer name="crop_width" value="32"/>'
             '<integer name="crop_offset_y" value="12"/><integer name="crop_height" value="24"/>')
     film = load_scene_with(scene(crop), size=16).sensors()[0].film()
-    assert list(film.crop_offset()) == [4, 4] and list(film.crop_size()) == [8, 8] and list(film.size()) == [16, 16]
+    # the film keeps its 4:3 aspect ratio (review27): 16x12, the window y 12 * 12 // 48 = 3, round(24 * 12 / 48) = 6
+    assert list(film.crop_offset()) == [4, 3] and list(film.crop_size()) == [8, 6] and list(film.size()) == [16, 12]
     corner = '<integer name="crop_offset_x" value="63"/><integer name="crop_width" value="1"/>'
     film = load_scene_with(scene(corner), size=16).sensors()[0].film()
-    assert list(film.crop_offset()) == [15, 0] and list(film.crop_size()) == [1, 16]
+    assert list(film.crop_offset()) == [15, 0] and list(film.crop_size()) == [1, 12]
 
 
 def test_render_of_an_xyz_film_writes_x_y_z_channels_and_an_srgb_png(tmp_path, capsys):

@@ -268,7 +268,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     tick = lambda: bar.update(1)  # noqa: E731
 
     # 1. agreement
-    progress(f"agreement: volpath {B_vp} x {spp_vp} spp and raycast 4 x 32 spp at {res}x{res} ...")
+    W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
+    progress(f"agreement: volpath {B_vp} x {spp_vp} spp and raycast 4 x 32 spp at {W}x{H} ...")
     vp = render_batches(scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000, tick=tick)
     rc = render_batches(scene, probe, batches=4, spp=32, seed0=0, tick=tick)
     # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds

@@ -197,9 +197,11 @@ def load_scene(path: str, **defaults):
 
 
 def load_scene_with(path: str, defines: dict | None = None, *, size: int | None = None):
-    """:func:`load_scene` with ``defines`` as a dict, and optionally the film made ``size`` x ``size``:
-    through the scene's ``res`` default where it declares one (and ``defines`` does not set it),
-    else by setting the film's width and height in the XML itself."""
+    """:func:`load_scene` with ``defines`` as a dict, and optionally the film's longer side made ``size``
+    pixels, its aspect ratio kept (the other side ``round(size * short / long)``, at least 1): through the
+    scene's ``res`` default where its film's width and height are both ``$res`` (a square film the scene
+    sizes itself; ``defines`` setting ``res`` wins), else by setting the film's width and height in the XML
+    itself (its crop window scaled with it)."""
     from rcq.io.volfile import check_vol
 
     defines = {k: str(v) for k, v in (defines or {}).items()}
@@ -210,10 +212,19 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
         check_vol(vol)
     text = None
     if size is not None:
-        if "res" in scene_defaults(path):
+        if "res" in scene_defaults(path) and _film_side_values(path) in (None, ("$res", "$res")):
             defines.setdefault("res", str(int(size)))
         else:
-            text = _resized(path, int(size))
+            text = _resized(path, int(size), defines)
+            # a -D whose only $uses were the film's sizes, now written out: Mitsuba would refuse it as unused
+            import re
+
+            used = set(re.findall(r"\$(\w+)", text))
+            for f in scene_files(path, defines):
+                if f.lower().endswith(".xml") and os.path.isfile(f):
+                    with open(f, encoding="utf-8", errors="replace") as fh:
+                        used |= set(re.findall(r"\$(\w+)", fh.read()))
+            defines = {k: v for k, v in defines.items() if k in used}
     try:
         with _loading_threads():
             scene = _load(path, text, defines)
@@ -260,7 +271,21 @@ def _load(path: str, text: str | None, defines: dict):
             resolver.append(p)
 
 
-def _resized(path: str, size: int) -> str:
+def _film_side_values(path: str):
+    """The film's width and height as written in the XML (``None`` for one not written), or ``None`` where
+    the scene file has no film (one in an included file)."""
+    root = _root(path)
+    film = next((f for sensor in root.iter("sensor") for f in sensor.iter("film")), None)
+    if film is None:
+        return None
+    ints = {i.get("name"): i.get("value") for i in film.iter("integer")}
+    return ints.get("width"), ints.get("height")
+
+
+def _resized(path: str, size: int, defines: dict | None = None) -> str:
+    """The scene's XML with its film's longer side ``size`` pixels and the other scaled to keep the film's
+    aspect ratio (at least 1 pixel); ``$name`` sizes read from the scene's defaults and ``defines``."""
+    import re
     import xml.etree.ElementTree as ET
 
     root = _root(path)
@@ -268,21 +293,36 @@ def _resized(path: str, size: int) -> str:
     if film is None:
         raise SceneError(f"scene {os.path.basename(path)!r} has no <film> in a <sensor> to set the image size of")
     ints = {i.get("name"): i for i in film.iter("integer")}
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in (defines or {}).items()})
+
+    def read(key, default):
+        if key not in ints:
+            return default
+        return int(re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), ints[key].get("value", "")))
+
+    try:
+        W, H = read("width", 768), read("height", 576)  # Mitsuba's defaults
+    except ValueError:  # a size rcq cannot read: square
+        W = H = size
+    W, H = max(W, 1), max(H, 1)
+    new = {"x": size if W >= H else max(1, round(size * W / H)),
+           "y": size if H >= W else max(1, round(size * H / W))}
     # a crop window (Mitsuba's crop_offset_x/y, crop_width/height) keeps its place in the image: scaled
     # with the film, at least one pixel, inside it (else Mitsuba refuses a window that no longer fits)
     crop = {}
-    for axis, full, offset, extent in (("x", "width", "crop_offset_x", "crop_width"),
-                                       ("y", "height", "crop_offset_y", "crop_height")):
+    for axis, n, offset, extent in (("x", W, "crop_offset_x", "crop_width"),
+                                    ("y", H, "crop_offset_y", "crop_height")):
+        m = new[axis]
         try:
-            n = int(ints[full].get("value")) if full in ints else 768 if axis == "x" else 576  # Mitsuba's defaults
-            o = int(ints[offset].get("value")) if offset in ints else 0
-            w = int(ints[extent].get("value")) if extent in ints else n - o
+            o = read(offset, 0)
+            w = read(extent, n - o)
         except ValueError:  # a $name: left as it is
             continue
         if offset in ints or extent in ints:
-            o2 = min(size - 1, o * size // n)
-            crop[offset], crop[extent] = o2, max(1, min(size - o2, round(w * size / n)))
-    for key, value in (("width", size), ("height", size), *crop.items()):
+            o2 = min(m - 1, o * m // n)
+            crop[offset], crop[extent] = o2, max(1, min(m - o2, round(w * m / n)))
+    for key, value in (("width", new["x"]), ("height", new["y"]), *crop.items()):
         el = ints.get(key)
         if el is None:
             el = ET.SubElement(film, "integer", {"name": key})
