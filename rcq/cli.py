@@ -329,7 +329,7 @@ def cmd_render(args) -> int:
     if args.alpha:  # the PNG beside the EXR carries the opacity (refused, before the EXR is written, without it)
         io.write_image(png, _colour_and_opacity(scene, io.xyz_to_rgb(img) if xyz else img), alpha=True)
     if img.shape[2] in (1, 3, 4) and not xyz:
-        io.write_exr(out, img)
+        io.write_exr(out, img, opacity_alpha=names[-1:] == ["opacity"])  # the A: raycast's opacity AOV
     else:  # an aov integrator's image, or XYZ: the EXR Mitsuba writes, the film's channels by their names
         import numpy
 

@@ -40,3 +40,46 @@ def test_compare_res_sets_the_longer_side_and_keeps_the_films_aspect_ratio(tmp_p
     said = capsys.readouterr().out
     assert json.loads((out / "compare.json").read_text(encoding="utf-8"))["key"]["film"] == [16, 8]
     assert "at 16x8" in said, said
+
+
+def test_a_fit_target_exr_with_alpha_is_taken_over_black_or_refused(tmp_path, capsys):
+    """The user cut their target out as an EXR (R, G, B premultiplied by A, OpenEXR's convention; A 0 on
+    the left 6 columns, colour 0 there) and ran ``rcq fit demo cut.exr -D res=16``. Before: the alpha was
+    dropped without a word and the fit ran on the black R, G, B against a render over demo's sky (a PNG
+    cut-out was refused). Now, consistently for EXR and PNG: refused where the scene's background is not
+    black (demo's constant sky), naming the file and the 96 of 256 pixels not opaque; taken as the picture
+    over black where the scene has no environment (EXR: R, G, B as they are, 0.5 where A = 1; PNG: the
+    linear colour times its straight alpha, 0.5 * 0.5). rcq render's own EXR with raycast's opacity AOV
+    as A (its colour over the sky already, opacity below 1 on all 256 pixels) is marked in its header
+    and read as before."""
+    import imageio.v3 as iio
+    import pytest
+
+    from rcq.analysis import fit
+    from rcq.io import images as io
+    from rcq.io.scene import load_scene
+    from rcq.scenes import path as scene_path
+
+    sensor = load_scene(scene_path("demo.xml"), res=16).sensors()[0]
+    rgba = np.full((16, 16, 4), 0.5, np.float32)
+    rgba[..., 3] = 1.0
+    rgba[:, :6] = 0.0
+    io.write_exr(str(tmp_path / "cut.exr"), rgba)
+    with pytest.raises(fit.OptionError, match=r"cut.exr.*96 of 256 pixels not fully opaque.*premultiplied"):
+        fit.read_targets([str(tmp_path / "cut.exr")], [sensor])
+    assert main(["fit", "demo", str(tmp_path / "cut.exr"), "-D", "res=16", "-o", str(tmp_path / "out"),
+                 "--iterations", "1", "-q"]) == 2
+    assert "not fully opaque" in capsys.readouterr().err
+    t = fit.read_targets([str(tmp_path / "cut.exr")], [sensor], black_background=True)[0]
+    assert t.shape == (16, 16, 3) and t[0, 0, 0] == 0.0 and t[0, 10, 0] == 0.5
+    png = np.full((16, 16, 4), 255, np.uint8)
+    png[:, :6, 3] = 128
+    iio.imwrite(tmp_path / "cut.png", png)
+    t = fit.read_targets([str(tmp_path / "cut.png")], [sensor], black_background=True)[0]
+    assert abs(t[0, 0, 0] - 128 / 255) < 1e-6 and t[0, 10, 0] == 1.0
+    assert main(["render", "demo", "-D", "res=16", "--raycast", "opacity_aov=true", "-o",
+                 str(tmp_path / "own.exr"), "-q"]) == 0
+    alpha, marked = io.read_exr_alpha(str(tmp_path / "own.exr"))
+    assert marked and np.count_nonzero(alpha < 1) > 100
+    own = fit.read_targets([str(tmp_path / "own.exr")], [sensor])[0]
+    assert np.array_equal(own, io.read_exr(str(tmp_path / "own.exr"))[..., :3])

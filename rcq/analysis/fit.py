@@ -91,8 +91,14 @@ def image_size(sensor) -> tuple[int, int]:
     return int(w), int(h)
 
 
-def read_targets(paths, sensors) -> list[np.ndarray]:
-    """Target images (EXR, or PNG/JPEG taken as sRGB and made linear), one per sensor, checked."""
+def read_targets(paths, sensors, black_background: bool = False) -> list[np.ndarray]:
+    """Target images (EXR, or PNG/JPEG taken as sRGB and made linear), one per sensor, checked.
+
+    An alpha below 1 (a cut-out target) is the image over black: an EXR's colour is premultiplied by
+    its alpha (OpenEXR's convention, Mitsuba's ``rgba`` films), a PNG's straight colour is multiplied by
+    it. That is the render only where the scene's background is black (``black_background``: no
+    environment emitter); else such a target is refused. An EXR whose A is raycast's opacity AOV (rcq
+    render marks it, :data:`rcq.io.images.OPACITY_ATTRIBUTE`) is over the scene's background already."""
     from rcq.io import images as io
 
     paths = list(paths)
@@ -108,15 +114,29 @@ def read_targets(paths, sensors) -> list[np.ndarray]:
         ext = os.path.splitext(p)[1].lower()
         if ext == ".exr":
             img = io.read_exr(p)
+            alpha, opacity = io.read_exr_alpha(p)
+            if alpha is not None and not opacity and not black_background:
+                _refuse_transparent(p, alpha, 1.0, "its colour is premultiplied by its alpha (the picture over "
+                                    "black)")
         elif ext in (".png", ".jpg", ".jpeg"):
-            img = _read_srgb(p)
+            img = _read_srgb(p, black_background)
         else:
             raise OptionError(f"fit: target image {p!r}: give an .exr, .png or .jpg file")
         out.append(check_target(img, s, p))
     return out
 
 
-def _read_srgb(path: str) -> np.ndarray:
+def _refuse_transparent(path: str, alpha, top, what: str) -> None:
+    n = int(np.count_nonzero(~(np.asarray(alpha) >= top)))  # a NaN alpha is not opaque either
+    if n:
+        raise OptionError(f"fit: target image {path!r} has {n} of {alpha.shape[0] * alpha.shape[1]} pixels not "
+                          f"fully opaque (alpha below 1; {what}): fit compares its colour with a render over the "
+                          "scene's background, which is not black (an environment emitter), so flatten the image "
+                          "over that background first, or give the render's EXR (rcq render --alpha writes its "
+                          "PNG's colour divided by the opacity)")
+
+
+def _read_srgb(path: str, black_background: bool = False) -> np.ndarray:
     import imageio.v3 as iio
 
     a = np.asarray(iio.imread(path))
@@ -129,16 +149,14 @@ def _read_srgb(path: str) -> np.ndarray:
     if top is None:
         raise OptionError(f"fit: target image {path!r} has {a.dtype} pixels: give a 1-, 8- or 16-bit PNG or JPEG, "
                           "or an EXR")
+    over = 1.0
     if a.shape[2] in (2, 4):  # a PNG's alpha is straight (not premultiplied): R, G, B alone are not the picture
-        n = int(np.count_nonzero(a[..., -1] < top))
-        if n:
-            raise OptionError(f"fit: target image {path!r} has {n} of {a.shape[0] * a.shape[1]} pixels not fully "
-                              "opaque (alpha below 1): fit compares its colour with a render over the scene's "
-                              "background, so flatten the image over that background first, or give the render's "
-                              "EXR (rcq render --alpha writes its PNG's colour divided by the opacity)")
+        if not black_background:
+            _refuse_transparent(path, a[..., -1], top, "its colour is straight, not the picture")
+        over = a[..., -1:].astype(np.float64) / top  # over black: the linear colour times the alpha
     x = (a[..., :1] if a.shape[2] < 3 else a[..., :3]).astype(np.float64) / top
     lin = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)  # the sRGB curve's inverse
-    return lin.astype(np.float32)
+    return (lin * over).astype(np.float32)
 
 
 def check_target(img, sensor, name: str = "target") -> np.ndarray:
@@ -654,7 +672,7 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
         sensors = sensors_from_poses(pose_list, scene.sensors()[0])
     else:
         sensors = list(scene.sensors())
-    targets = read_targets(target_paths, sensors)
+    targets = read_targets(target_paths, sensors, black_background=scene.environment() is None)
     _check_outputs(output, scene_path, defines or {}, target_paths, poses, raycast_options)
     if entries is not None:
         integ.set_options(tf_points="; ".join(" ".join(f"{x:.9g}" for x in row)

@@ -97,15 +97,23 @@ def _as_image(img) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
-def write_exr(path: str, img, names=None) -> None:
+#: the EXR header attribute rcq writes where the A channel is raycast's opacity AOV (the colour is the
+#: render over the scene's background), not an alpha the colour is premultiplied by (OpenEXR's convention)
+OPACITY_ATTRIBUTE = "rcqAlphaIsOpacity"
+
+
+def write_exr(path: str, img, names=None, *, opacity_alpha: bool = False) -> None:
     """Write a float32 EXR, atomically: channels Y, Y A (Mitsuba's ``luminance_alpha``), RGB or RGBA; or
     by ``names``, one per channel (an ``aov`` integrator's image, an XYZ film's X, Y, Z; other counts
-    default to R, G, B, C3, C4, ...)."""
+    default to R, G, B, C3, C4, ...). ``opacity_alpha``: the A channel is raycast's opacity AOV (marked
+    by the header attribute :data:`OPACITY_ATTRIBUTE`)."""
     import OpenEXR
 
     arr = _as_image(img)
     c = arr.shape[2]
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    if opacity_alpha:
+        header[OPACITY_ATTRIBUTE] = "1"
     if c in (1, 3, 4) and names is None:
         name = {1: "Y", 3: "RGB", 4: "RGBA"}[c]
         channels = {name: arr[..., 0] if name == "Y" else arr}
@@ -136,6 +144,24 @@ def read_exr(path: str) -> np.ndarray:
         if {"R", "G", "B"} <= set(ch):
             return np.stack([np.asarray(ch[c].pixels, dtype=np.float32) for c in "RGB"], axis=-1)
     raise RcqError(f"image file {path!r} has no Y/RGB/RGBA channels")
+
+
+def read_exr_alpha(path: str):
+    """An EXR's alpha channel A as float32 (H, W), or None where it has none; and whether rcq marked it as
+    raycast's opacity AOV (:data:`OPACITY_ATTRIBUTE`: the colour is then over the scene's background, not
+    premultiplied)."""
+    import OpenEXR
+
+    with OpenEXR.File(path) as f:
+        ch = f.channels()
+        marked = str(f.header().get(OPACITY_ATTRIBUTE, "")) == "1"
+        if "RGBA" in ch:
+            return np.asarray(ch["RGBA"].pixels, dtype=np.float32)[..., 3], marked
+        for name in ("A", "YA"):
+            if name in ch:
+                px = np.asarray(ch[name].pixels, dtype=np.float32)
+                return (px if px.ndim == 2 else px[..., -1]), marked
+    return None, marked
 
 
 #: CIE XYZ to linear sRGB (Rec. 709 primaries, D65 white): the inverse of the matrix Mitsuba's
