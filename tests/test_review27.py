@@ -83,3 +83,40 @@ def test_a_fit_target_exr_with_alpha_is_taken_over_black_or_refused(tmp_path, ca
     assert marked and np.count_nonzero(alpha < 1) > 100
     own = fit.read_targets([str(tmp_path / "own.exr")], [sensor])[0]
     assert np.array_equal(own, io.read_exr(str(tmp_path / "own.exr"))[..., :3])
+
+
+def _padded_ct(path):
+    """A CT-like scan (Hounsfield units) of 24x32x32 voxels: air -1000, a soft-tissue cylinder 40 with a bone
+    core 700, and outside the scanner's circular field of view the padding value -32768 (30.1 % of the
+    voxels), as DICOM's Pixel Padding Value fills it."""
+    z, y, x = np.mgrid[0:24, 0:32, 0:32]
+    r = np.hypot(x - 15.5, y - 15.5)
+    d = np.full((24, 32, 32), -1000, np.int16)
+    d[r < 8], d[r < 4], d[r > 15] = 40, 700, -32768
+    np.save(path, d)
+    return str(path)
+
+
+def test_a_scans_reported_range_leaves_the_scanners_padding_out(tmp_path):
+    """The user's CT has -32768 outside the scanner's field of view (30.1 % of the voxels) and they run
+    ``rcq scene ct.npy -o ct.xml``, then ``rcq render ct.npy --tf tf.json`` with a TF written for data
+    scaled to [0, 1]. Before: the scene's comment said "values -32768 to 700" and the warning "the data
+    spans [-32768, 700]": the padding, not the scan. Now: "values -1000 to 700; 30.1% of the voxels hold
+    -32768, the scanner's padding, left out of that range", and the warning "the data spans [-1000, 700]
+    (and 30.1% of the voxels hold -32768, ...)". A scan without such a padding (its minimum -1000) reads as
+    before."""
+    from rcq.optics import transfer
+    from rcq.scan import check
+    from rcq.scan.render import prepare
+
+    ct = _padded_ct(tmp_path / "ct.npy")
+    said = prepare(ct, res=8, warn=lambda *a, **k: None).comment()
+    assert "values -1000 to 700; 30.1% of the voxels hold -32768, the scanner's padding" in said, said
+    data = np.load(ct)
+    tf = transfer.from_json({"type": "linear", "points": [[0, 0, 0, 0, 0], [1, 1, 1, 1, 1]]})
+    lines = check.tf_warnings(data, tf)
+    assert lines and all("the data spans [-1000, 700] (and 30.1% of the voxels hold -32768" in w for w in lines), \
+        lines
+    plain = np.where(data == -32768, -1000, data).astype(np.int16)
+    assert check.own_range(plain) == (-1000.0, 700.0, None, 0.0)
+    assert check.range_text(plain) == "values -1000 to 700"

@@ -36,6 +36,54 @@ def _sample(data: np.ndarray) -> np.ndarray:
     return data[::step, ::step, ::step]
 
 
+#: a CT's lowest value below this, held by many voxels, is the scanner's padding (DICOM's Pixel Padding
+#: Value, e.g. -32768 outside the circular field of view), not data: air is -1000, the lowest real values
+#: a scanner writes -1024 to -3024
+PADDING_BELOW = -3100
+
+
+def padding_value(data: np.ndarray) -> float | None:
+    """The scanner's padding value of ``data``, or None: its lowest value where that is below
+    :data:`PADDING_BELOW`, held by at least 0.1 % of the voxels (of a strided subset) and with voxels
+    above it (a padding, not noise)."""
+    data = np.asarray(data)
+    if data.size == 0:
+        return None
+    lo = float(np.min(data))
+    if lo >= PADDING_BELOW:
+        return None
+    sub = _sample(data) if data.ndim == 3 else data.ravel()
+    n = np.count_nonzero(sub == lo)
+    return lo if n >= 0.001 * sub.size and n < sub.size else None
+
+
+def own_range(data: np.ndarray) -> tuple[float, float, float | None, float]:
+    """The scan's own range (lo, hi), its padding voxels (:func:`padding_value`) left out; the padding value
+    (None where there is none) and the share of the voxels that hold it."""
+    data = np.asarray(data)
+    lo, hi = float(np.min(data)), float(np.max(data))
+    pad = padding_value(data)
+    if pad is None:
+        return lo, hi, None, 0.0
+    own, count = np.inf, 0
+    for z0 in range(0, data.shape[0], 32):  # slabs: no mask the size of the grid
+        slab = data[z0:z0 + 32]
+        above = slab[slab > pad]
+        count += slab.size - above.size
+        if above.size:
+            own = min(own, float(above.min()))
+    return own, hi, pad, count / data.size
+
+
+def range_text(data: np.ndarray) -> str:
+    """``"values LO to HI"``: the scan's own range, and its padding where it has one."""
+    lo, hi, pad, share = own_range(data)
+    text = f"values {lo:g} to {hi:g}"
+    if pad is not None:
+        text += f"; {100 * share:.3g}% of the voxels hold {pad:g}, the scanner's padding, left out of that range"
+    return text
+
+
 def _faces(data: np.ndarray) -> np.ndarray:
     return np.concatenate([data[0].ravel(), data[-1].ravel(), data[:, 0].ravel(), data[:, -1].ravel(),
                            data[:, :, 0].ravel(), data[:, :, -1].ravel()])
@@ -96,11 +144,12 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True) -> list[str]
     if tf is None or not isinstance(tf, (transfer.LinearTF, transfer.WindowTF)):
         return []  # physical mode, or a 2D TF (opacity depends on gradients too)
     data = np.asarray(data)
-    lo, hi = float(np.min(data)), float(np.max(data))
+    lo, hi, pad, share = own_range(data)  # the scanner's padding voxels left out of the range
     sub = _sample(data).astype(np.float64)
     _, alpha = tf.eval_ref(sub)
     x0, x1 = _tf_span(tf)
-    where = f"the data spans [{lo:g}, {hi:g}]; the TF's points span [{x0:g}, {x1:g}] and it has opacity " \
+    padded = "" if pad is None else f" (and {100 * share:.3g}% of the voxels hold {pad:g}, the scanner's padding)"
+    where = f"the data spans [{lo:g}, {hi:g}]{padded}; the TF's points span [{x0:g}, {x1:g}] and it has opacity " \
             f"{_opaque_span(tf)}"
     out = []
     if lo == hi and np.any(alpha > 0):
@@ -120,7 +169,8 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True) -> list[str]
         if float(a_faces.min()) >= OPAQUE:
             out.append(f"every voxel on the grid's faces has opacity >= {OPAQUE:g} per voxel: rays stop at the "
                        f"first voxel and the image shows the box's surface ({where})")
-    inside = float(np.mean((sub >= x0) & (sub <= x1)))
+    own = sub if pad is None else sub[sub > pad]
+    inside = float(np.mean((own >= x0) & (own <= x1))) if own.size else 0.0
     if inside < 0.01 and 0 < x1 - x0 < 0.05 * (hi - lo):
         share = "no voxel lies" if inside == 0 else f"only {100 * inside:.2g}% of the voxels lie"
         out.append(f"{share} between the TF's first and last points; the TF may be written for other units "

@@ -28,7 +28,7 @@ import numpy as np
 import rcq.scan.presets as presets
 from rcq.errors import OptionError
 from rcq.io.readers import Scan, read_scan
-from rcq.scan.check import tf_warnings
+from rcq.scan.check import range_text, tf_warnings
 from rcq.scan.scene import SceneSettings, write_scene
 from rcq.scan.views import camera, distance, view_angles
 
@@ -44,9 +44,8 @@ class Prepared:
     warnings: list = field(default_factory=list)
 
     def comment(self) -> str:
-        lo, hi = self.scan.value_range()
-        lines = [f"made by rcq from {self.scan.source} ({self.scan.format}, {self.scan.data.dtype}, values "
-                 f"{lo:g} to {hi:g})", f"preset {self.info.get('preset')}: {self.info.get('source', '')}"]
+        lines = [f"made by rcq from {self.scan.source} ({self.scan.format}, {self.scan.data.dtype}, "
+                 f"{range_text(self.scan.data)})", f"preset {self.info.get('preset')}: {self.info.get('source', '')}"]
         if self.info.get("units") == "percentile":
             lines.append("its values were percentiles of the voxels above the minimum, resolved for this scan")
         return "\n     ".join(lines)
