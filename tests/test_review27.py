@@ -120,3 +120,70 @@ def test_a_scans_reported_range_leaves_the_scanners_padding_out(tmp_path):
     plain = np.where(data == -32768, -1000, data).astype(np.int16)
     assert check.own_range(plain) == (-1000.0, 700.0, None, 0.0)
     assert check.range_text(plain) == "values -1000 to 700"
+
+
+def _extrema_by_boxes(values, k, wrap):
+    """Per-block (min, max) over each block and one voxel around it, box by box (the definition)."""
+    def index(L):
+        out = []
+        for b in range(-(-L // k)):
+            i = np.arange(b * k - 1, min(b * k + k, L) + 1)
+            out.append(i % L if wrap == "repeat" else np.clip(i, 0, L - 1))
+        return out
+    iz, iy, ix = (index(n) for n in values.shape)
+    mn = np.empty((len(iz), len(iy), len(ix)), values.dtype)
+    mx = mn.copy()
+    for a, z in enumerate(iz):
+        for b, y in enumerate(iy):
+            for c, x in enumerate(ix):
+                box = values[np.ix_(z, y, x)]
+                mn[a, b, c], mx[a, b, c] = box.min(), box.max()
+    return mn, mx
+
+
+def test_a_data_fit_rebuilds_only_the_block_bounds_its_skipping_reads(tmp_path):
+    """A user fits a density grid (gradients w.r.t. ``sigma_t.data``, ``params.update()`` every iteration,
+    physical mode, empty-space skipping on). Each iteration's new data made rcq compute every block's min
+    and max afresh (measured at 128^3: 0.030-0.040 s of 0.095-0.128 s per iteration, 2 cores, loaded),
+    though physical mode reads the maxima alone, and a density clamped above 0 has no empty block at all.
+    Now: the maxima alone (``block_bounds`` holds no minima), none where every voxel is positive (the
+    fits of benchmarks/density_tomography.py clamp to [1e-6, 1]), by a reduction about 3x faster at 128^3
+    (both bounds, alternated on a loaded 2-core machine: 60.8 -> 19.1 and 99.8 -> 35.4 ms; idle 22 -> 8.5 ms;
+    the max alone 13-16 ms loaded), the same values. The skipping stays exact for each iteration's data: the
+    image is the one without skipping, and the bounds are those of the boxes, by definition."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.march import skip
+    from tests.conftest import grid_scene
+
+    rng = np.random.default_rng(3)
+    for shape in [(1, 1, 1), (3, 17, 9), (16, 16, 16), (9, 8, 25)]:
+        v = rng.normal(size=shape).astype(np.float32)
+        for wrap in ("clamp", "repeat", "mirror"):
+            for k in (8, 3):
+                got, want = skip._block_extrema(v, k, wrap), _extrema_by_boxes(v, k, wrap)
+                assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]), (shape, wrap, k)
+
+    z, y, x = np.mgrid[0:32, 0:32, 0:32] / 31.0
+    blob = np.maximum(0, 1 - ((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.04).astype(np.float32)
+    for data, positive in ((blob, False), (blob + 1e-3, True)):
+        scene = mi.load_dict(grid_scene(data, res=(16, 16)))
+        params = mi.traverse(scene)
+        key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+        renderer = scene.integrator().renderer
+        for it in range(2):  # new data each iteration, a gradient taken
+            params[key] = mi.TensorXf(np.asarray(params[key]) * 0.9)
+            params.update()
+            dr.enable_grad(params[key])
+            img = mi.render(scene, params, spp=1, seed=it)
+            dr.backward(dr.mean(img))
+            grid = renderer.grids(scene)[0]
+            assert (8, "clamp") not in grid.block_bounds, list(grid.block_bounds)  # no minima computed
+            assert ((8, "clamp", "max") in grid.block_bounds) != positive, list(grid.block_bounds)
+            if not positive:  # the corner blocks are empty: skipped
+                assert np.count_nonzero(grid.block_bounds[(8, "clamp", "max")] <= 0) >= 8
+            assert np.all(np.isfinite(np.asarray(dr.grad(params[key]))))
+        skipped = np.asarray(mi.render(scene, spp=1, seed=5))
+        renderer.set_options(empty_space_skipping=False)
+        assert np.array_equal(skipped, np.asarray(mi.render(scene, spp=1, seed=5)))

@@ -102,14 +102,33 @@ def _block_extrema(values: np.ndarray, k: int, wrap: str = "clamp"):
     what a point inside reads (:class:`Skipper` maps it there), so these
     bounds cover every lookup of the wrapped grid.
     """
-    mn, mx = values, values
+    return _block_bound(values, k, wrap, np.minimum), _block_bound(values, k, wrap, np.maximum)
+
+
+def _block_bound(values: np.ndarray, k: int, wrap: str, op) -> np.ndarray:
+    """One of :func:`_block_extrema`'s two: ``op`` np.minimum (the blocks' minima) or np.maximum."""
+    out = values
     for axis in (2, 1, 0):
-        starts = np.arange(0, values.shape[axis], k)
-        b_mn, a_mn = _outside_ends(mn, axis, k, wrap)
-        b_mx, a_mx = _outside_ends(mx, axis, k, wrap)
-        mn = np.minimum(np.minimum.reduceat(mn, starts, axis=axis), np.minimum(b_mn, a_mn))
-        mx = np.maximum(np.maximum.reduceat(mx, starts, axis=axis), np.maximum(b_mx, a_mx))
-    return mn, mx
+        before, after = _outside_ends(out, axis, k, wrap)
+        out = op(_block_reduce(out, axis, k, op), op(before, after))
+    return out
+
+
+def _block_reduce(a: np.ndarray, axis: int, k: int, op) -> np.ndarray:
+    """``op`` (np.minimum or np.maximum) over each block of ``k`` along ``axis`` (a ragged last block
+    too): what ``op.reduceat`` at 0, k, 2k, ... gives, the same values, by k strided passes (voxel i of
+    every block at once) instead of one small reduction per block (4x faster at 128^3, where reduceat's
+    per-segment loop along the last axis took most of a data fit's per-iteration rebuild)."""
+    def sl(start):
+        return (slice(None),) * axis + (slice(start, None, k),)
+
+    out = np.array(a[sl(0)])  # voxel 0 of every block: B entries along the axis
+    for i in range(1, min(k, a.shape[axis])):
+        part = a[sl(i)]  # B entries, or B - 1 where the ragged last block has no voxel i
+        n = part.shape[axis]
+        head = out[(slice(None),) * axis + (slice(0, n),)]
+        op(head, part, out=head)
+    return out
 
 
 def data_bounds(grid: Grid, k: int = BLOCK):
@@ -117,6 +136,19 @@ def data_bounds(grid: Grid, k: int = BLOCK):
     key = (k, grid.wrap)
     if key not in grid.block_bounds:
         grid.block_bounds[key] = _block_extrema(grid.data, k, grid.wrap)
+    return grid.block_bounds[key]
+
+
+def data_max(grid: Grid, k: int = BLOCK):
+    """The data's per-block max alone (:func:`data_bounds`' second), computed once per grid: all that physical
+    mode's and pre-integration's flags read, at half the cost of both (a data fit's grid is new every
+    iteration, its bounds computed afresh for the new data)."""
+    both = grid.block_bounds.get((k, grid.wrap))
+    if both is not None:
+        return both[1]
+    key = (k, grid.wrap, "max")
+    if key not in grid.block_bounds:
+        grid.block_bounds[key] = _block_bound(grid.data, k, grid.wrap, np.maximum)
     return grid.block_bounds[key]
 
 
@@ -197,7 +229,12 @@ def empty_blocks(grid: Grid, opts, k: int = BLOCK, *, classified=None, table=Non
     # stored extrema are the stored values of its extrema.
     stored = grid.lookup.stored if grid.lookup is not None else (lambda v: np.asarray(v, np.float64))
     if opts.tf is None:
-        _, mx = data_bounds(grid, k)
+        # every voxel positive (a density fit clamped above 0, a scan's sigma_t): no block can be empty, and
+        # the per-block maxima, computed afresh for each iteration's new data, are not needed (rounding to the
+        # stored format is monotone: each block's stored max is at least the stored global min)
+        if grid.scale > 0.0 and float(stored(np.min(grid.data, keepdims=True)).ravel()[0]) > 0.0:
+            return np.zeros(tuple(-(-n // k) for n in grid.data.shape), bool)
+        mx = data_max(grid, k)
         empty = stored(mx) * grid.scale <= 0.0
         if getattr(opts, "gradient_of", None):
             # a gradient of the data or the scale: tau = max(v, 0) s l, d tau/d s = max(v, 0) l, so a block
@@ -205,7 +242,7 @@ def empty_blocks(grid: Grid, opts, k: int = BLOCK, *, classified=None, table=Non
             empty &= stored(mx) <= 0.0
         return empty
     if opts.order == "preintegrated":
-        _, mx = data_bounds(grid, k)
+        mx = data_max(grid, k)
         return stored(mx) <= _zero_corner(table)
     if opts.order == "pre":
         _, mx = _block_extrema(classified.channel_host(3), k, grid.wrap)
