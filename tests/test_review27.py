@@ -187,3 +187,52 @@ def test_a_data_fit_rebuilds_only_the_block_bounds_its_skipping_reads(tmp_path):
         skipped = np.asarray(mi.render(scene, spp=1, seed=5))
         renderer.set_options(empty_space_skipping=False)
         assert np.array_equal(skipped, np.asarray(mi.render(scene, spp=1, seed=5)))
+
+
+HOMOGENEOUS_SCATTERING = """<scene version="3.0.0">
+    <integrator type="raycast"/>
+    <sensor type="perspective">
+        <float name="fov" value="40"/>
+        <transform name="to_world"><lookat origin="0.9, 1.1, 3.4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="4"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="16"/>
+            <rfilter type="box"/></film>
+    </sensor>
+    <emitter type="directional"><vector name="direction" value="-0.5, -1, -0.3"/>
+        <rgb name="irradiance" value="3.0"/></emitter>
+    <shape type="cube"><bsdf type="null"/>
+        <medium type="homogeneous" name="interior">
+            <float name="sigma_t" value="1.5"/><float name="albedo" value="0.8"/>
+            <phase type="hg"><float name="g" value="0.3"/></phase>
+        </medium>
+    </shape>
+</scene>"""
+
+
+def test_compares_volpath_reference_samples_a_homogeneous_scattering_medium_finely(tmp_path, capsys):
+    """The user compares a cube of homogeneous scattering medium (sigma_t 1.5, albedo 0.8, HG g 0.3, a sun)
+    with ``rcq compare cube.xml --quick --res 16``. The volpath rows were measured against raycast at
+    f = 16, whose one voxel (the cube's box) took 16 samples across: its image mean came out 1.19 % below
+    volpath's (max_depth 2, 24 x 512 spp at 24^2: +-0.044 %); at f = 32 0.29 %, at 64 0.05 %: the
+    sampling rate (error ~ f^-2), not a bias nor the multiple scattering (volpath scatters once there).
+    volpath's error floored at that gap. Now the reference (and the agreement) take f = 64 where a
+    scattering volume is under 16 voxels across, and the report says so, with the reference's mean against
+    half its rate (f = 32: +0.24 %). Checked here against volpath itself at 16^2 (8 x 256 spp)."""
+    import mitsuba as mi
+
+    from rcq.analysis.compare import _raycast
+    from rcq.io.scene import load_scene_with, render
+
+    path = tmp_path / "cube.xml"
+    path.write_text(HOMOGENEOUS_SCATTERING, encoding="utf-8")
+    scene = load_scene_with(str(path))
+    volpath = mi.load_dict({"type": "volpath", "max_depth": 2})
+    v = np.mean([render(scene, integrator=volpath, spp=256, seed=100 + s).mean() for s in range(8)])
+    share = {f: render(scene, integrator=_raycast(f), spp=4, seed=0).mean() / v - 1 for f in (16.0, 64.0)}
+    assert share[16.0] < -0.006 and abs(share[64.0]) < 0.5 * abs(share[16.0]), share  # volpath: +-0.2 % noise
+    out = tmp_path / "cmp"
+    assert main(["compare", str(path), "-o", str(out), "--quick", "--res", "16"]) == 0
+    said = capsys.readouterr().out
+    ref = json.loads((out / "compare.json").read_text(encoding="utf-8"))["volpath_reference"]
+    assert ref["f"] == 64 and ref["few_voxels"] == 1 and 0 < ref["relative_mean_difference"] < 0.005, ref
+    assert "volpath rows' reference: raycast f=64 (a scattering volume 1 voxel(s) across" in said, said

@@ -1,7 +1,8 @@
 r"""``rcq compare``: raycast against Mitsuba's volpath, statistically and in speed.
 
 1. **Agreement.** The scene's own ``raycast`` (the options its XML gives, ``--raycast`` on top; at a high
-   rate, f = 16, and without early termination where it sets neither) and ``volpath`` each
+   rate, f = 16 (64 where a scattering volume is under 16 voxels across: :func:`reference_rate`), and
+   without early termination where it sets neither) and ``volpath`` each
    render independent batches; :func:`rcq.analysis.stats.agreement` tests
    that they share their expectation (per-pixel Welch t with a Šidák
    correction, sum of t², image mean). Writes ``t_image.png``.
@@ -13,8 +14,10 @@ r"""``rcq compare``: raycast against Mitsuba's volpath, statistically and in spe
    a sweep of spp, each timed after a warm-up render (compilation reported
    separately), each against a reference with the *same* pixel samples (the
    same sampler, seed and spp give the same camera rays): ``raycast`` at
-   f = 64 for the raycast rows and f = 16 for the volpath rows (both far
-   below volpath's error), whose own error against the exact float64
+   f = 64 for the raycast rows and f = 16 for the volpath rows (64 where a scattering volume is a few
+   voxels across: a homogeneous medium's one voxel took 16 samples across and its single scattering came out
+   1.2 % low; the report gives the reference's difference to half its rate), whose own error against the
+   exact float64
    reference (``rcq_exact``) is measured and reported for absorption-only
    scenes.
    Metrics: RMSE, mean and max absolute error, PSNR, and NVIDIA's FLIP
@@ -182,6 +185,30 @@ def _timed(scene, integrator, spp, seed):
     return img, sec, max(first - sec, 0.0)
 
 
+def few_voxels(grids) -> int | None:
+    """The fewest voxels across (along its longest axis) of the scene's scattering volumes, where that is
+    under 16 (a homogeneous medium is one voxel, its shape's box), else None."""
+    n = [max(g.resolution) for g in grids if (g.albedo or 0.0) > 0 or g.albedo is None]
+    return min(n) if n and min(n) < 16 else None
+
+
+def reference_rate(grids) -> float:
+    """The raycast rate of the agreement and of the volpath rows' reference: f = 16, or 64 where a scattering
+    volume is under 16 voxels across. Its single scattering integrates the light along each ray at f samples
+    per voxel: a one-voxel homogeneous cube (sigma_t 1.5, albedo 0.8, a sun) at f = 16, 16 samples across,
+    came out 1.19 % below volpath (max_depth 2; 24 x 512 spp: +-0.044 %), at 32 0.29 %, at 64 0.05 %: the
+    rate, falling as f^-2, not a bias nor the multiple scattering (volpath scatters once there too)."""
+    return 64.0 if few_voxels(grids) is not None else 16.0
+
+
+def volpath_reference_line(ref: dict) -> str:
+    why = (f" (a scattering volume {ref['few_voxels']} voxel(s) across: 16 would sample its single scattering "
+           "too coarsely)" if ref.get("few_voxels") else "")
+    return (f"volpath rows' reference: raycast f={ref['f']:g}{why}; against f={ref['half_f']:g} its image mean "
+            f"is {100 * ref['relative_mean_difference']:+.3g} % (RMSE {ref['rmse']:.3g}): its own error about a "
+            "third of that (error ~ f^-2)")
+
+
 def _raycast(f, own=None):
     """raycast at f without early termination, with ``own`` (the scene's XML options) but its f."""
     integrator = mi.load_dict({"type": "raycast"})
@@ -242,10 +269,11 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # it sets neither), with --raycast on top
     own = getattr(scene.integrator(), "renderer", None)
     own = own.options.given if own is not None else {}
-    checked = {"samples_per_voxel": 16.0, "termination": 0.0, **own, **(raycast_options or {})}
     probe = mi.load_dict({"type": "raycast"})
-    probe.renderer.options = probe.renderer.options.with_(**checked)
     grids = probe.renderer.grids(scene)  # several volumes: the offsets' check takes them all
+    f_ref = reference_rate(grids)  # 16, or 64 where a scattering volume is a few voxels across
+    checked = {"samples_per_voxel": f_ref, "termination": 0.0, **own, **(raycast_options or {})}
+    probe.renderer.options = probe.renderer.options.with_(**checked)
     mask = medium_pixels(scene)
     if not mask.any():  # a test on the background alone would pass whatever raycast does
         W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
@@ -263,7 +291,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     B_vp, spp_vp = (6, 64) if quick else (8, 256)
     f_sweep = F_SWEEP[:4] if quick else F_SWEEP
     spp_sweep = SPP_SWEEP[:3] if quick else SPP_SWEEP
-    steps = B_vp + 4 + 2 * (len(f_sweep) + len(spp_sweep)) + 1 + len(spp_sweep) + 1  # renders, references
+    steps = B_vp + 4 + 2 * (len(f_sweep) + len(spp_sweep)) + 2 + len(spp_sweep) + 1  # renders, references
     bar = bars.bar(steps, "compare")
     tick = lambda: bar.update(1)  # noqa: E731
 
@@ -337,9 +365,20 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         img, sec, comp = _timed(scene, volpath, spp, 0)
         bar.update(2)
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
-                     **metrics(img, reference(spp, 16.0, False)),
-                     **medium_metrics(img, reference(spp, 16.0, False), mask)})
+                     **metrics(img, reference(spp, f_ref, False)),
+                     **medium_metrics(img, reference(spp, f_ref, False), mask)})
         progress(f"volpath spp={spp}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
+    # the volpath rows' reference against itself at half its rate: how far its discretisation is from
+    # converged (error ~ f^-2: its own error about a third of this difference)
+    spp0 = spp_sweep[0]
+    half = render(scene, integrator=_raycast(f_ref / 2), spp=spp0, seed=0)
+    tick()
+    ref0 = io.colour(reference(spp0, f_ref, False)).astype(np.float64)
+    result["volpath_reference"] = {
+        "f": f_ref, "few_voxels": few_voxels(grids), "half_f": f_ref / 2,
+        "relative_mean_difference": float((ref0.mean() - io.colour(half).mean()) / max(ref0.mean(), 1e-12)),
+        **{k: v for k, v in metrics(half, ref0).items() if k in ("rmse", "max_abs")}}
+    progress(volpath_reference_line(result["volpath_reference"]))
     inexact = [g for g in grids if g.wrap != "clamp" or g.filter != "trilinear"]
     if not scattering and inexact:  # rcq_exact integrates clamped trilinear grids only
         g = inexact[0]
@@ -450,6 +489,8 @@ def format_table(result: dict) -> str:
                      f"{100 * e['share']:.1f} % of the image's light")
     if "offsets" in result:
         lines.append(describe_offsets(result["offsets"]))
+    if "volpath_reference" in result:
+        lines.append(volpath_reference_line(result["volpath_reference"]))
     for target, e in result["time_to_rmse"].items():
         lines.append(f"time to RMSE {target}: raycast {e['raycast'][0]:.3g} s ({e['raycast'][1]}), "
                      f"volpath {e['volpath'][0]:.3g} s ({e['volpath'][1]}): ratio {e['ratio']:.3g}")
