@@ -236,3 +236,27 @@ def test_compares_volpath_reference_samples_a_homogeneous_scattering_medium_fine
     ref = json.loads((out / "compare.json").read_text(encoding="utf-8"))["volpath_reference"]
     assert ref["f"] == 64 and ref["few_voxels"] == 1 and 0 < ref["relative_mean_difference"] < 0.005, ref
     assert "volpath rows' reference: raycast f=64 (a scattering volume 1 voxel(s) across" in said, said
+
+
+def test_a_phone_jpeg_target_is_read_the_way_up_it_is_shown(tmp_path):
+    """The user's target is a JPEG from a phone: stored sideways with EXIF Orientation 6 (rotate 90
+    degrees clockwise to show), as phones write it. Every viewer shows its red band on the right; ``rcq
+    fit`` read the stored pixels (the band at the top: mean red 243 on the top 4 rows, 64 in the right 4
+    columns), and for a non-square target refused the size the user sees as the film's. Now it is read as
+    shown: the band in the right columns (243), none at the top (64)."""
+    from PIL import Image
+
+    from rcq.analysis import fit
+    from rcq.io.scene import load_scene
+    from rcq.scenes import path as scene_path
+
+    stored = np.zeros((16, 16, 3), np.uint8)
+    stored[:4, :, 0] = 255  # red along the top, as stored
+    im = Image.fromarray(stored)
+    exif = im.getexif()
+    exif[0x0112] = 6  # Orientation: rotate 90 degrees clockwise to display
+    im.save(tmp_path / "phone.jpg", exif=exif, quality=100)
+    sensor = load_scene(scene_path("demo.xml"), res=16).sensors()[0]
+    t = fit.read_targets([str(tmp_path / "phone.jpg")], [sensor])[0]
+    red = t[..., 0]
+    assert red[:, -4:].mean() > 0.8 and red[:4, :12].mean() < 0.05, (red[:, -4:].mean(), red[:4, :12].mean())

@@ -139,9 +139,11 @@ def _refuse_transparent(path: str, alpha, top, what: str) -> None:
 def _read_srgb(path: str, black_background: bool = False) -> np.ndarray:
     import imageio.v3 as iio
 
-    a = np.asarray(iio.imread(path))
+    # rotate: the picture as viewers show it, turned by its EXIF Orientation (a phone's JPEG is stored sideways)
+    a = np.asarray(iio.imread(path, rotate=True))
     if a.ndim == 3 and a.shape[2] == 4 and os.path.splitext(path)[1].lower() in (".jpg", ".jpeg"):
-        a = np.asarray(iio.imread(path, mode="RGB"))  # a CMYK JPEG (no JPEG has alpha): its C, M, Y, K as R, G, B
+        # a CMYK JPEG (no JPEG has alpha): its C, M, Y, K as R, G, B
+        a = np.asarray(iio.imread(path, mode="RGB", rotate=True))
     if a.ndim == 2:  # grey: one channel, Y
         a = a[..., None]
     # full scale: a 1-bit PNG comes as bool (white True), an 8-bit one as uint8, a 16-bit one as uint16
