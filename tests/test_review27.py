@@ -260,3 +260,42 @@ def test_a_phone_jpeg_target_is_read_the_way_up_it_is_shown(tmp_path):
     t = fit.read_targets([str(tmp_path / "phone.jpg")], [sensor])[0]
     red = t[..., 0]
     assert red[:, -4:].mean() > 0.8 and red[:4, :12].mean() < 0.05, (red[:, -4:].mean(), red[:4, :12].mean())
+
+
+def test_a_blender_multilayer_exr_target_is_read_by_its_combined_pass(tmp_path):
+    """The user renders the target in Blender and saves it as a multi-layer EXR (channels
+    ``ViewLayer.Combined.R/G/B/A``, ``ViewLayer.Depth.Z``). ``rcq fit`` said "image file ... has no
+    Y/RGB/RGBA channels", without naming what it has. Now the Combined pass is the picture (R, G, B 0.1,
+    0.2, 0.3 read back), its A the alpha (0.9 here: refused under demo's sky as any cut-out is); an EXR
+    of several RGB layers and no Combined is refused naming them, and one with none names its channels."""
+    import OpenEXR
+    import pytest
+
+    from rcq.analysis import fit
+    from rcq.errors import RcqError
+    from rcq.io import images as io
+    from rcq.io.scene import load_scene
+    from rcq.scenes import path as scene_path
+
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+
+    def exr(name, channels):
+        with OpenEXR.File(header, {k: np.full((16, 16), v, np.float32) for k, v in channels.items()}) as f:
+            f.write(str(tmp_path / name))
+        return str(tmp_path / name)
+
+    combined = {"ViewLayer.Combined.R": 0.1, "ViewLayer.Combined.G": 0.2, "ViewLayer.Combined.B": 0.3}
+    path = exr("blender.exr", {**combined, "ViewLayer.Combined.A": 1.0, "ViewLayer.Depth.Z": 5.0,
+                               "ViewLayer.DiffCol.R": 1, "ViewLayer.DiffCol.G": 1, "ViewLayer.DiffCol.B": 1})
+    sensor = load_scene(scene_path("demo.xml"), res=16).sensors()[0]
+    t = fit.read_targets([path], [sensor])[0]
+    assert np.allclose(t[0, 0], [0.1, 0.2, 0.3]), t[0, 0]
+    cut = exr("cut.exr", {**combined, "ViewLayer.Combined.A": 0.9})
+    with pytest.raises(fit.OptionError, match="256 of 256 pixels not fully opaque"):
+        fit.read_targets([cut], [sensor])
+    two = exr("two.exr", {"A.Diffuse.R": 1, "A.Diffuse.G": 1, "A.Diffuse.B": 1,
+                          "A.Gloss.R": 1, "A.Gloss.G": 1, "A.Gloss.B": 1})
+    with pytest.raises(RcqError, match=r"several RGB layers \(A.Diffuse, A.Gloss\)"):
+        io.read_exr(two)
+    with pytest.raises(RcqError, match=r"no Y/RGB/RGBA channels \(its channels: Depth.Z\)"):
+        io.read_exr(exr("depth.exr", {"Depth.Z": 1.0}))

@@ -143,7 +143,26 @@ def read_exr(path: str) -> np.ndarray:
                 return px[..., None] if px.ndim == 2 else px
         if {"R", "G", "B"} <= set(ch):
             return np.stack([np.asarray(ch[c].pixels, dtype=np.float32) for c in "RGB"], axis=-1)
-    raise RcqError(f"image file {path!r} has no Y/RGB/RGBA channels")
+        layer = _exr_layer(path, ch)
+        if layer is not None:
+            return np.asarray(ch[layer].pixels, dtype=np.float32)
+        names = ", ".join(sorted(ch))
+    raise RcqError(f"image file {path!r} has no Y/RGB/RGBA channels (its channels: {names})")
+
+
+def _exr_layer(path: str, ch: dict):
+    """The layer of a multi-layer EXR (Blender's ``ViewLayer.Combined.R``, ``.G``, ...: OpenEXR groups them
+    as ``ViewLayer.Combined``, R, G, B, A) that is the picture: the ``Combined`` pass (Blender's beauty), or
+    the one layer of R, G, B (A); None where there is none; refused, naming them, where several could be."""
+    layers = [k for k, v in ch.items() if np.ndim(v.pixels) == 3 and np.shape(v.pixels)[2] in (3, 4)]
+    combined = [k for k in layers if k.rsplit(".", 1)[-1] == "Combined"]
+    pick = combined if combined else layers
+    if len(pick) == 1:
+        return pick[0]
+    if len(pick) > 1:
+        raise RcqError(f"image file {path!r} holds several RGB layers ({', '.join(sorted(pick))}) and no single "
+                       "'Combined' one: write the picture alone (e.g. Blender's OpenEXR format, not Multilayer)")
+    return None
 
 
 def read_exr_alpha(path: str):
@@ -157,6 +176,11 @@ def read_exr_alpha(path: str):
         marked = str(f.header().get(OPACITY_ATTRIBUTE, "")) == "1"
         if "RGBA" in ch:
             return np.asarray(ch["RGBA"].pixels, dtype=np.float32)[..., 3], marked
+        if not ({"RGB", "Y"} & set(ch) or {"R", "G", "B"} <= set(ch)):  # the picture in a layer: its own A
+            layer = _exr_layer(path, ch)
+            if layer is not None:
+                px = np.asarray(ch[layer].pixels, dtype=np.float32)
+                return (px[..., 3] if px.shape[2] == 4 else None), marked
         for name in ("A", "YA"):
             if name in ch:
                 px = np.asarray(ch[name].pixels, dtype=np.float32)
