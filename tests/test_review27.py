@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 
-import numpy as np  # noqa: F401  (the later tests)
+import numpy as np
 
 from rcq.cli import main
 from tests.conftest import homogeneous_cube_xml
@@ -299,3 +299,32 @@ def test_a_blender_multilayer_exr_target_is_read_by_its_combined_pass(tmp_path):
         io.read_exr(two)
     with pytest.raises(RcqError, match=r"no Y/RGB/RGBA channels \(its channels: Depth.Z\)"):
         io.read_exr(exr("depth.exr", {"Depth.Z": 1.0}))
+
+
+def test_a_palette_png_targets_transparent_colour_is_its_alpha(tmp_path):
+    """The user's target is a palette PNG (an indexed-colour export, two colours) whose first colour is
+    marked transparent (PNG's tRNS chunk), e.g. a cut-out saved by an image editor. ``rcq fit`` read it as
+    opaque RGB (imageio applies the palette and drops the tRNS): the transparent half came in as solid red,
+    fitted against demo's sky without a word, where an RGBA PNG cut-out is refused. Now the transparency is
+    its alpha: refused alike under demo's sky (128 of 256 pixels), over black for a scene without an
+    environment (the transparent half 0, the blue half blue); an RGB PNG with a transparent colour key alike."""
+    import pytest
+    from PIL import Image
+
+    from rcq.analysis import fit
+    from rcq.io.scene import load_scene
+    from rcq.scenes import path as scene_path
+
+    index = np.zeros((16, 16), np.uint8)
+    index[:, 8:] = 1
+    im = Image.fromarray(index, "P")
+    im.putpalette([255, 0, 0, 0, 0, 255])
+    im.save(tmp_path / "cut.png", transparency=0)
+    rgb = Image.fromarray(np.where(index[..., None] == 1, [0, 0, 255], [255, 0, 0]).astype(np.uint8))
+    rgb.save(tmp_path / "key.png", transparency=(255, 0, 0))
+    sensor = load_scene(scene_path("demo.xml"), res=16).sensors()[0]
+    for name in ("cut.png", "key.png"):
+        with pytest.raises(fit.OptionError, match="128 of 256 pixels not fully opaque"):
+            fit.read_targets([str(tmp_path / name)], [sensor])
+        t = fit.read_targets([str(tmp_path / name)], [sensor], black_background=True)[0]
+        assert np.array_equal(t[0, 0], [0, 0, 0]) and np.array_equal(t[0, 15], [0, 0, 1]), (name, t[0, 0], t[0, 15])

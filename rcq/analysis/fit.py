@@ -138,9 +138,13 @@ def _refuse_transparent(path: str, alpha, top, what: str) -> None:
 
 def _read_srgb(path: str, black_background: bool = False) -> np.ndarray:
     import imageio.v3 as iio
+    from PIL import Image
 
+    with Image.open(path) as im:  # a PNG's transparent colour (tRNS: a palette's or an RGB/grey key), which
+        keyed = im.mode in ("P", "L", "RGB") and im.info.get("transparency") is not None  # imageio drops
+        grey = im.mode == "L"
     # rotate: the picture as viewers show it, turned by its EXIF Orientation (a phone's JPEG is stored sideways)
-    a = np.asarray(iio.imread(path, rotate=True))
+    a = np.asarray(iio.imread(path, rotate=True, **({"mode": "LA" if grey else "RGBA"} if keyed else {})))
     if a.ndim == 3 and a.shape[2] == 4 and os.path.splitext(path)[1].lower() in (".jpg", ".jpeg"):
         # a CMYK JPEG (no JPEG has alpha): its C, M, Y, K as R, G, B
         a = np.asarray(iio.imread(path, mode="RGB", rotate=True))
