@@ -328,3 +328,22 @@ def test_a_palette_png_targets_transparent_colour_is_its_alpha(tmp_path):
             fit.read_targets([str(tmp_path / name)], [sensor])
         t = fit.read_targets([str(tmp_path / name)], [sensor], black_background=True)[0]
         assert np.array_equal(t[0, 0], [0, 0, 0]) and np.array_equal(t[0, 15], [0, 0, 1]), (name, t[0, 0], t[0, 15])
+
+
+def test_compares_sample_bound_counts_an_envmaps_scale(tmp_path):
+    """The user compares a scene lit by an ``envmap`` of texels 0.5 with ``scale`` 4 (radiance 2 in every
+    direction). The agreement test's floor, one volpath sample's largest radiance over the samples, read
+    the texels alone: ``sample_bound`` 0.5, a quarter of what a sample that escapes carries (2.0), so the
+    test was stricter than its own bound allows. Now 2.0: the envmap's largest texel times its scale."""
+    import mitsuba as mi
+
+    from rcq.analysis.compare import sample_bound
+    from rcq.io import images as io
+    from tests.conftest import grid_scene
+
+    io.write_exr(str(tmp_path / "sky.exr"), np.full((8, 16, 3), 0.5, np.float32))
+    d = grid_scene(np.ones((4, 4, 4), np.float32))
+    d["sky"] = {"type": "envmap", "filename": str(tmp_path / "sky.exr"), "scale": 4.0}
+    scene = mi.load_dict(d)
+    grid = mi.load_dict({"type": "raycast"}).renderer.grids(scene)[0]
+    assert abs(sample_bound(scene, grid) - 2.0) < 1e-3, sample_bound(scene, grid)

@@ -87,12 +87,11 @@ def sample_bound(scene, grid) -> float:
     """
     from rcq.march.lights import scene_lights
 
-    bound = 0.0
-    env = scene.environment()
-    if env is not None:
-        params = mi.traverse(env)
-        vals = [np.array(params[k]).max() for k in params.keys() if k.endswith("value") or k.endswith("data")]
-        bound += float(max(vals)) if vals else 1.0
+    from rcq.renderer import environment_bound
+
+    # the environment's largest radiance: an envmap's texels times its scale (the texels alone were 4x short
+    # of a scale-4 envmap's, and the test's floor with them)
+    bound = environment_bound(scene)
     if grid.albedo:
         g = abs(grid.phase_g or 0.0)
         p_max = (1 + g) / (4 * math.pi * (1 - g) ** 2)
