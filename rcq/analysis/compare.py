@@ -86,7 +86,6 @@ def sample_bound(scene, grid) -> float:
     samples by at most this over N: the floor of the agreement test.
     """
     from rcq.march.lights import scene_lights
-
     from rcq.renderer import environment_bound
 
     # the environment's largest radiance: an envmap's texels times its scale (the texels alone were 4x short
