@@ -347,3 +347,27 @@ def test_compares_sample_bound_counts_an_envmaps_scale(tmp_path):
     scene = mi.load_dict(d)
     grid = mi.load_dict({"type": "raycast"}).renderer.grids(scene)[0]
     assert abs(sample_bound(scene, grid) - 2.0) < 1e-3, sample_bound(scene, grid)
+
+
+def test_a_luminance_chroma_exr_target_is_refused_not_read_grey(tmp_path):
+    """The user's target EXR was saved with OpenEXR's luminance/chroma encoding (channels Y, RY, BY, an
+    option of several EXR writers). ``rcq fit`` read its Y alone: a colour picture became a grey target
+    (shape (16, 16, 1)), fitted in luminance without a word. Now refused, naming the channels and what to
+    do; a grey EXR (Y alone) is read as before."""
+    import OpenEXR
+    import pytest
+
+    from rcq.analysis import fit
+    from rcq.io import images as io
+    from rcq.io.scene import load_scene
+    from rcq.scenes import path as scene_path
+
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, {"Y": np.full((16, 16), .5, np.float32), "RY": np.full((16, 16), .1, np.float32),
+                               "BY": np.full((16, 16), -.1, np.float32)}) as f:
+        f.write(str(tmp_path / "yc.exr"))
+    sensor = load_scene(scene_path("demo.xml"), res=16).sensors()[0]
+    with pytest.raises(io.RcqError, match=r"luminance/chroma EXR \(channels Y, RY, BY"):
+        fit.read_targets([str(tmp_path / "yc.exr")], [sensor])
+    io.write_exr(str(tmp_path / "grey.exr"), np.full((16, 16, 1), .5, np.float32))
+    assert fit.read_targets([str(tmp_path / "grey.exr")], [sensor])[0].shape == (16, 16, 1)

@@ -137,6 +137,10 @@ def read_exr(path: str) -> np.ndarray:
         raise RcqError(f"image file {path!r} does not exist")
     with OpenEXR.File(path) as f:
         ch = f.channels()
+        if "Y" in ch and {"RY", "BY"} & set(ch):  # else its Y alone, a colour picture read as grey
+            raise RcqError(f"image file {path!r} is a luminance/chroma EXR (channels Y, RY, BY: OpenEXR's "
+                           "YCA encoding): rcq reads R, G, B or a grey Y; save it as RGB (e.g. exrmultipart, or "
+                           "any EXR writer without the luminance/chroma option)")
         for name in ("RGBA", "RGB", "Y"):
             if name in ch:
                 px = np.asarray(ch[name].pixels, dtype=np.float32)
