@@ -371,3 +371,22 @@ def test_a_luminance_chroma_exr_target_is_refused_not_read_grey(tmp_path):
         fit.read_targets([str(tmp_path / "yc.exr")], [sensor])
     io.write_exr(str(tmp_path / "grey.exr"), np.full((16, 16, 1), .5, np.float32))
     assert fit.read_targets([str(tmp_path / "grey.exr")], [sensor])[0].shape == (16, 16, 1)
+
+
+def test_compares_res_scales_the_crop_window_of_a_film_sized_by_res(tmp_path):
+    """The user's scene sizes its film by a ``res`` default (width and height ``$res``, 64) and renders a
+    crop window of it (offset 16, 16, size 32 x 32). ``rcq compare scene.xml --res 16`` set ``res=16`` and
+    kept the window: Mitsuba refused the scene ('Invalid crop window specification ... > size(16, 16)').
+    Now the window is scaled with the film, as for a film of fixed size: offset 4, 4, size 8 x 8."""
+    from rcq.io.scene import load_scene_with
+
+    crop = ('<integer name="crop_offset_x" value="16"/><integer name="crop_width" value="32"/>'
+            '<integer name="crop_offset_y" value="16"/><integer name="crop_height" value="32"/>')
+    homogeneous_cube_xml(tmp_path / "s.xml", film=crop)
+    text = (tmp_path / "s.xml").read_text(encoding="utf-8")
+    text = text.replace('<scene version="3.0.0">', '<scene version="3.0.0"><default name="res" value="64"/>')
+    text = text.replace('value="8"/><integer name="height" value="8"', 'value="$res"/><integer name="height" '
+                        'value="$res"')
+    (tmp_path / "s.xml").write_text(text, encoding="utf-8")
+    film = load_scene_with(str(tmp_path / "s.xml"), size=16).sensors()[0].film()
+    assert list(film.size()) == [16, 16] and list(film.crop_offset()) == [4, 4] and list(film.crop_size()) == [8, 8]

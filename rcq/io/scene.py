@@ -279,6 +279,8 @@ def _film_side_values(path: str):
     if film is None:
         return None
     ints = {i.get("name"): i.get("value") for i in film.iter("integer")}
+    if {"crop_offset_x", "crop_offset_y", "crop_width", "crop_height"} & set(ints):
+        return ints.get("width"), ints.get("height"), "crop"  # the window is scaled with the film by _resized
     return ints.get("width"), ints.get("height")
 
 
