@@ -117,7 +117,9 @@ def read_targets(paths, sensors, black_background: bool = False) -> list[np.ndar
             alpha, opacity = io.read_exr_alpha(p)
             if alpha is not None and not opacity and not black_background:
                 _refuse_transparent(p, alpha, 1.0, "its colour is premultiplied by its alpha (the picture over "
-                                    "black)")
+                                    "black)", "or render it over the scene's background without an alpha "
+                                    "channel (an EXR of rcq render with opacity_aov=true carries its opacity as A "
+                                    "and a mark rcq reads: re-render one made before rcq wrote that mark)")
         elif ext in (".png", ".jpg", ".jpeg"):
             img = _read_srgb(p, black_background)
         else:
@@ -126,14 +128,15 @@ def read_targets(paths, sensors, black_background: bool = False) -> list[np.ndar
     return out
 
 
-def _refuse_transparent(path: str, alpha, top, what: str) -> None:
+def _refuse_transparent(path: str, alpha, top, what: str,
+                        instead: str = "or give the render's EXR (rcq render --alpha writes its PNG's colour "
+                                       "divided by the opacity)") -> None:
     n = int(np.count_nonzero(~(np.asarray(alpha) >= top)))  # a NaN alpha is not opaque either
     if n:
         raise OptionError(f"fit: target image {path!r} has {n} of {alpha.shape[0] * alpha.shape[1]} pixels not "
                           f"fully opaque (alpha below 1; {what}): fit compares its colour with a render over the "
                           "scene's background, which is not black (an environment emitter), so flatten the image "
-                          "over that background first, or give the render's EXR (rcq render --alpha writes its "
-                          "PNG's colour divided by the opacity)")
+                          f"over that background first, {instead}")
 
 
 def _read_srgb(path: str, black_background: bool = False) -> np.ndarray:
