@@ -328,7 +328,9 @@ def cmd_render(args) -> int:
     png = os.path.splitext(out)[0] + ".png"
     if args.alpha:  # the PNG beside the EXR carries the opacity (refused, before the EXR is written, without it)
         io.write_image(png, _colour_and_opacity(scene, io.xyz_to_rgb(img) if xyz else img), alpha=True)
-    if img.shape[2] in (1, 3, 4) and not xyz:
+    # three channels are R, G, B only when the film names them so (a luminance_alpha film with the opacity
+    # AOV gives Y, A, opacity: written by their names, not as R, G, B)
+    if img.shape[2] in (1, 3, 4) and not xyz and (img.shape[2] != 3 or names == ["R", "G", "B"]):
         io.write_exr(out, img, opacity_alpha=names[-1:] == ["opacity"])  # the A: raycast's opacity AOV
     else:  # an aov integrator's image, or XYZ: the EXR Mitsuba writes, the film's channels by their names
         import numpy

@@ -390,3 +390,24 @@ def test_compares_res_scales_the_crop_window_of_a_film_sized_by_res(tmp_path):
     (tmp_path / "s.xml").write_text(text, encoding="utf-8")
     film = load_scene_with(str(tmp_path / "s.xml"), size=16).sensors()[0].film()
     assert list(film.size()) == [16, 16] and list(film.crop_offset()) == [4, 4] and list(film.crop_size()) == [8, 8]
+
+
+def test_render_of_a_luminance_alpha_film_with_the_opacity_aov_names_its_exr_channels(tmp_path, capsys):
+    """The user renders a scene whose film is ``pixel_format="luminance_alpha"`` with ``--raycast
+    opacity_aov=true`` to an EXR (to fit against later). The EXR held channels R, G, B that were Y, A and
+    the opacity: read back (by rcq fit, or any EXR viewer) as a colour picture whose green is the alpha.
+    Now its channels are Y, A and opacity, as the film names them; the Y is the render's, and rcq fit reads
+    the file as a grey target."""
+    import OpenEXR
+
+    from rcq.io import images as io
+    from tests.test_review9 import _scene
+
+    scene = _scene(tmp_path, film='<string name="pixel_format" value="luminance_alpha"/>', res=8)
+    out = tmp_path / "o.exr"
+    assert main(["render", str(scene), "--raycast", "opacity_aov=true", "-o", str(out), "-q"]) == 0
+    capsys.readouterr()
+    with OpenEXR.File(str(out)) as f:
+        channels = sorted(f.channels())
+    assert channels == ["A", "Y", "opacity"], channels
+    assert io.read_exr(str(out)).shape == (8, 8, 1)
