@@ -411,3 +411,17 @@ def test_render_of_a_luminance_alpha_film_with_the_opacity_aov_names_its_exr_cha
         channels = sorted(f.channels())
     assert channels == ["A", "Y", "opacity"], channels
     assert io.read_exr(str(out)).shape == (8, 8, 1)
+
+
+def test_a_scan_renders_exr_marks_its_opacity_as_not_premultiplied(tmp_path, capsys):
+    """The user renders their CT to an EXR (``rcq render ct.npy -o ct.exr``): R, G, B over the background
+    and the volume's opacity as A. Unlike an XML scene's EXR (marked since this review), it carried no
+    mark, so to any reader its A claimed the colour premultiplied by it. Now the header's
+    ``rcqAlphaIsOpacity`` says otherwise, as for ``rcq render scene.xml --raycast opacity_aov=true``."""
+    from rcq.io import images as io
+
+    ct = _padded_ct(tmp_path / "ct.npy")
+    assert main(["render", ct, "-o", str(tmp_path / "ct.exr"), "--res", "16", "-q"]) == 0
+    capsys.readouterr()
+    alpha, marked = io.read_exr_alpha(str(tmp_path / "ct.exr"))
+    assert alpha is not None and marked

@@ -256,7 +256,7 @@ def write_image(path: str, img, *, alpha: bool = False, exposure: float = 0.0) -
     if ext not in IMAGE_EXTENSIONS:
         raise RcqError(f"output {path!r}: the extension must be one of {', '.join(IMAGE_EXTENSIONS)}")
     if ext == ".exr":
-        write_exr(path, arr)
+        write_exr(path, arr, opacity_alpha=arr.shape[2] == 4)  # the fourth channel: the opacity AOV, marked
         return
     if alpha and ext != ".png":
         raise RcqError(f"output {path!r}: an alpha channel needs a .png (JPEG has none)")
