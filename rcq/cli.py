@@ -328,8 +328,10 @@ def cmd_render(args) -> int:
     png = os.path.splitext(out)[0] + ".png"
     if args.alpha:  # the PNG beside the EXR carries the opacity (refused, before the EXR is written, without it)
         io.write_image(png, _colour_and_opacity(scene, io.xyz_to_rgb(img) if xyz else img), alpha=True)
-    if img.shape[2] in (1, 3, 4) and not xyz:
-        io.write_exr(out, img)
+    # three channels are R, G, B only when the film names them so (a luminance_alpha film with the opacity
+    # AOV gives Y, A, opacity: written by their names, not as R, G, B)
+    if img.shape[2] in (1, 3, 4) and not xyz and (img.shape[2] != 3 or names == ["R", "G", "B"]):
+        io.write_exr(out, img, opacity_alpha=names[-1:] == ["opacity"])  # the A: raycast's opacity AOV
     else:  # an aov integrator's image, or XYZ: the EXR Mitsuba writes, the film's channels by their names
         import numpy
 
@@ -654,7 +656,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("scene", help="a physical-mode scene (no TF), e.g. absorb or scatter (bundled) or an XML file")
     c.add_argument("-o", "--output", required=True, help="output folder")
     c.add_argument("--res", type=_positive, default=48,
-                   help="image size (default 48; a crop window of the film is scaled with it)")
+                   help="the film's longer side in pixels, its aspect ratio kept (default 48; a crop window of the "
+                        "film is scaled with it)")
     c.add_argument("--quick", action="store_true", help="fewer settings and samples")
     c.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene defaults")
     c.add_argument("--raycast", action="append", metavar="OPTION=VALUE",

@@ -97,15 +97,23 @@ def _as_image(img) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
-def write_exr(path: str, img, names=None) -> None:
+#: the EXR header attribute rcq writes where the A channel is raycast's opacity AOV (the colour is the
+#: render over the scene's background), not an alpha the colour is premultiplied by (OpenEXR's convention)
+OPACITY_ATTRIBUTE = "rcqAlphaIsOpacity"
+
+
+def write_exr(path: str, img, names=None, *, opacity_alpha: bool = False) -> None:
     """Write a float32 EXR, atomically: channels Y, Y A (Mitsuba's ``luminance_alpha``), RGB or RGBA; or
     by ``names``, one per channel (an ``aov`` integrator's image, an XYZ film's X, Y, Z; other counts
-    default to R, G, B, C3, C4, ...)."""
+    default to R, G, B, C3, C4, ...). ``opacity_alpha``: the A channel is raycast's opacity AOV (marked
+    by the header attribute :data:`OPACITY_ATTRIBUTE`)."""
     import OpenEXR
 
     arr = _as_image(img)
     c = arr.shape[2]
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    if opacity_alpha:
+        header[OPACITY_ATTRIBUTE] = "1"
     if c in (1, 3, 4) and names is None:
         name = {1: "Y", 3: "RGB", 4: "RGBA"}[c]
         channels = {name: arr[..., 0] if name == "Y" else arr}
@@ -129,13 +137,59 @@ def read_exr(path: str) -> np.ndarray:
         raise RcqError(f"image file {path!r} does not exist")
     with OpenEXR.File(path) as f:
         ch = f.channels()
+        if "Y" in ch and {"RY", "BY"} & set(ch):  # else its Y alone, a colour picture read as grey
+            raise RcqError(f"image file {path!r} is a luminance/chroma EXR (channels Y, RY, BY: OpenEXR's "
+                           "YCA encoding): rcq reads R, G, B or a grey Y; save it as RGB (e.g. exrmultipart, or "
+                           "any EXR writer without the luminance/chroma option)")
         for name in ("RGBA", "RGB", "Y"):
             if name in ch:
                 px = np.asarray(ch[name].pixels, dtype=np.float32)
                 return px[..., None] if px.ndim == 2 else px
         if {"R", "G", "B"} <= set(ch):
             return np.stack([np.asarray(ch[c].pixels, dtype=np.float32) for c in "RGB"], axis=-1)
-    raise RcqError(f"image file {path!r} has no Y/RGB/RGBA channels")
+        layer = _exr_layer(path, ch)
+        if layer is not None:
+            return np.asarray(ch[layer].pixels, dtype=np.float32)
+        names = ", ".join(sorted(ch))
+    raise RcqError(f"image file {path!r} has no Y/RGB/RGBA channels (its channels: {names})")
+
+
+def _exr_layer(path: str, ch: dict):
+    """The layer of a multi-layer EXR (Blender's ``ViewLayer.Combined.R``, ``.G``, ...: OpenEXR groups them
+    as ``ViewLayer.Combined``, R, G, B, A) that is the picture: the ``Combined`` pass (Blender's beauty), or
+    the one layer of R, G, B (A); None where there is none; refused, naming them, where several could be."""
+    layers = [k for k, v in ch.items() if np.ndim(v.pixels) == 3 and np.shape(v.pixels)[2] in (3, 4)]
+    combined = [k for k in layers if k.rsplit(".", 1)[-1] == "Combined"]
+    pick = combined if combined else layers
+    if len(pick) == 1:
+        return pick[0]
+    if len(pick) > 1:
+        raise RcqError(f"image file {path!r} holds several RGB layers ({', '.join(sorted(pick))}) and no single "
+                       "'Combined' one: write the picture alone (e.g. Blender's OpenEXR format, not Multilayer)")
+    return None
+
+
+def read_exr_alpha(path: str):
+    """An EXR's alpha channel A as float32 (H, W), or None where it has none; and whether rcq marked it as
+    raycast's opacity AOV (:data:`OPACITY_ATTRIBUTE`: the colour is then over the scene's background, not
+    premultiplied)."""
+    import OpenEXR
+
+    with OpenEXR.File(path) as f:
+        ch = f.channels()
+        marked = str(f.header().get(OPACITY_ATTRIBUTE, "")) == "1"
+        if "RGBA" in ch:
+            return np.asarray(ch["RGBA"].pixels, dtype=np.float32)[..., 3], marked
+        if not ({"RGB", "Y"} & set(ch) or {"R", "G", "B"} <= set(ch)):  # the picture in a layer: its own A
+            layer = _exr_layer(path, ch)
+            if layer is not None:
+                px = np.asarray(ch[layer].pixels, dtype=np.float32)
+                return (px[..., 3] if px.shape[2] == 4 else None), marked
+        for name in ("A", "YA"):
+            if name in ch:
+                px = np.asarray(ch[name].pixels, dtype=np.float32)
+                return (px if px.ndim == 2 else px[..., -1]), marked
+    return None, marked
 
 
 #: CIE XYZ to linear sRGB (Rec. 709 primaries, D65 white): the inverse of the matrix Mitsuba's
@@ -202,7 +256,7 @@ def write_image(path: str, img, *, alpha: bool = False, exposure: float = 0.0) -
     if ext not in IMAGE_EXTENSIONS:
         raise RcqError(f"output {path!r}: the extension must be one of {', '.join(IMAGE_EXTENSIONS)}")
     if ext == ".exr":
-        write_exr(path, arr)
+        write_exr(path, arr, opacity_alpha=arr.shape[2] == 4)  # the fourth channel: the opacity AOV, marked
         return
     if alpha and ext != ".png":
         raise RcqError(f"output {path!r}: an alpha channel needs a .png (JPEG has none)")
