@@ -378,7 +378,7 @@ def test_slicer_vp_steps_and_gradient_opacity(tmp_path):
 def test_slicer_vp_json_unit_distance(tmp_path):
     """Slicer 5's JSON volume property (``.vp.json``): its scalarOpacityUnitDistance (2.5 here) is in voxels,
     as Slicer's GPU ray caster reads it: 1.25 mm on a scan of 0.5 mm smallest spacing; a point with a
-    sharpness other than 0 (a curved segment) is refused, naming it."""
+    sharpness outside [0, 1] is refused, naming it (review28: a curved segment is read)."""
     import json
 
     from rcq.errors import OptionError
@@ -400,9 +400,9 @@ def test_slicer_vp_json_unit_distance(tmp_path):
     assert p.unit_distance((0.5, 0.7, 1.2)) == 1.25 and p.shading["shininess"] == 20.0
     tf, _ = presets.resolve(p, np.zeros(1))
     assert np.allclose(tf.points[:, 4], [0.0, 0.4])
-    obj["volumeProperties"][0]["components"][0]["scalarOpacity"]["points"][1]["sharpness"] = 0.5
+    obj["volumeProperties"][0]["components"][0]["scalarOpacity"]["points"][1]["sharpness"] = 1.5
     (tmp_path / "v.vp.json").write_text(json.dumps(obj), encoding="utf-8")
-    with pytest.raises(OptionError, match="scalar opacity point 2 .* sharpness 0.5"):
+    with pytest.raises(OptionError, match="scalar opacity point 2 .* sharpness 1.5"):  # review28: 0.5 is read
         presets.load(str(tmp_path / "v.vp.json"))
 
 
@@ -428,10 +428,10 @@ def test_paraview_preset_file(tmp_path):
 
 
 @pytest.mark.parametrize("change, said", [
-    ({"ColorSpace": "Diverging"}, "interpolates its colours in 'Diverging'; rcq interpolates in RGB"),
+    ({"ColorSpace": "Lab/CIEDE2000"}, "colour space 'Lab/CIEDE2000': rcq reads"),  # review28: others are read
     ({"IndexedColors": [1, 0, 0]}, "is categorical (IndexedColors"),
     ({"Points": None}, "has colours only ('RGBPoints', no 'Points')"),
-    ({"Points": [-1000, 0, 0.5, 0.4, 1500, 1, 0.5, 0]}, "opacity point 1 (x = -1000) has midpoint 0.5 and sharpness"),
+    ({"Points": [-1000, 0, 0.5, 1.4, 1500, 1, 0.5, 0]}, "opacity point 1 (x = -1000) has sharpness 1.4"),
     ("two", "a ParaView preset file with 2 presets ('bone-ish', 'other')"),
 ])
 def test_paraview_presets_rcq_cannot_render_as_meant_are_refused(tmp_path, change, said):
@@ -612,8 +612,8 @@ def test_paraview_xml_colour_map(tmp_path):
     tf, _ = presets.resolve(presets.load(str(tmp_path / "maps.xml")), np.zeros(1))
     rgb, a = tf.eval_ref(np.array([300.0]))
     assert np.allclose(rgb[0], [0.9, 0.8, 0.6]) and np.allclose(a, [0.2])
-    (tmp_path / "div.xml").write_text(PV_XML.replace('space="RGB"', 'space="Diverging"'), encoding="utf-8")
-    with pytest.raises(OptionError, match="interpolates its colours in 'Diverging'"):
+    (tmp_path / "div.xml").write_text(PV_XML.replace('space="RGB"', 'space="Lab/CIEDE2000"'), encoding="utf-8")
+    with pytest.raises(OptionError, match="colour space 'Lab/CIEDE2000'"):  # review28: Diverging is read
         presets.load(str(tmp_path / "div.xml"))
 
 

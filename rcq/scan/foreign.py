@@ -22,12 +22,14 @@
   **ParaView's XML colour maps** (``<ColorMap name space>`` of ``<Point x o r g b/>``). A file of several
   takes ``FILE#NAME``.
 
-A midpoint other than 0.5 on a segment of sharpness 0 (VTK's knee: the halfway value at that fraction of the
-segment) becomes a point there. What rcq cannot render as the file means is refused, naming it: a
-sharpness other than 0 (VTK's curved segments), a ParaView colour space other than RGB (rcq interpolates
-colours in RGB), a categorical (``IndexedColors``) preset, a preset without an opacity curve, and a file
-with several presets. A gradient opacity that is not constant is left out with a warning (rcq's TF is
-1D), as is a nearest-neighbour interpolation type (the grid is read trilinearly).
+VTK's curves are followed as VTK draws them (:mod:`rcq.scan.vtkcurves`): a midpoint other than 0.5 on a
+segment of sharpness 0 (VTK's knee: the halfway value at that fraction of the segment) becomes a point there;
+a sharpness above 0 (VTK's Hermite curves) and ParaView's colour spaces HSV, Lab, Prolab, Diverging
+(Moreland's) and Step are sampled into linear segments within 1/510 of VTK's curve. What rcq cannot render as
+the file means is refused, naming it: ParaView's Lab/CIEDE2000 colour space, a midpoint or sharpness outside
+[0, 1], a categorical (``IndexedColors``) preset, a preset without an opacity curve, and a file with several
+presets. A gradient opacity that is not constant is left out with a warning (rcq's TF is 1D), as is a
+nearest-neighbour interpolation type (the grid is read trilinearly).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ import warnings
 
 import numpy as np
 
+import rcq.scan.vtkcurves as vtkcurves  # the module itself (the package's __init__ imports presets -> here)
 from rcq.errors import OptionError
 
 #: Slicer's presets.xml and .mrml scenes (VolumeProperty elements), ParaView's XML colour maps (ColorMap)
@@ -124,38 +127,36 @@ def read_vp(path: str) -> dict:
 
 
 def _check_shape(i: int, x, mid, sharp, where: str, what: str) -> None:
-    if sharp != 0.0 or not 0.0 < mid < 1.0:
-        raise OptionError(f"{where}: {what} point {i + 1} (x = {x}) has midpoint {mid} and sharpness {sharp}; rcq's "
-                          "TF is linear between points: a sharpness other than 0 (VTK's curved segments) it cannot "
-                          "follow: set the sharpness to 0 in Slicer's or ParaView's editor, or add points where the "
-                          "curve bends")
+    """VTK's own bounds (vtkPiecewiseFunction::AddPoint, vtkColorTransferFunction::AddRGBPoint refuse others)."""
+    for name, v in (("midpoint", mid), ("sharpness", sharp)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not 0.0 <= float(v) <= 1.0:
+            shown = format(float(v), "g") if isinstance(v, (int, float, np.floating)) else repr(v)
+            raise OptionError(f"{where}: {what} point {i + 1} (x = {x}) has {name} {shown}; VTK's {name} lies in "
+                              "[0, 1]")
 
 
-def _with_midpoints(rows: np.ndarray, mids) -> np.ndarray:
-    """VTK's midpoints of sharpness-0 segments as points: the segment from point i reaches the halfway value at
-    the fraction ``mids[i]`` of its length, linearly on either side (vtkPiecewiseFunction: "the normalized
-    distance between control points at which the curve reaches the median Y value"), so a midpoint other than
-    0.5 is a knee there, exactly."""
-    out = [rows[0]]
-    for i in range(len(rows) - 1):
-        m = float(mids[i])
-        if m != 0.5:
-            out.append(np.concatenate([[rows[i, 0] + m * (rows[i + 1, 0] - rows[i, 0])],
-                                       0.5 * (rows[i, 1:] + rows[i + 1, 1:])]))
-        out.append(rows[i + 1])
-    return np.array(out)
-
-
-def _linear_points(points, where: str, what: str, width: int, value) -> np.ndarray:
-    rows, mids = [], []
+def _linear_points(points, where: str, what: str, width: int, value, space: str = "RGB") -> np.ndarray:
+    """VTK's nodes (``x``, a value, ``midpoint``, ``sharpness``) as rcq's rows, as VTK draws them
+    (:mod:`rcq.scan.vtkcurves`: exact where VTK's segment is a line, sampled where it curves)."""
+    rows = []
     for i, p in enumerate(points):
         mid, sharp = p.get("midpoint", 0.5), p.get("sharpness", 0.0)
         _check_shape(i, p.get("x"), mid, sharp, where, what)
-        rows.append([float(p.get("x", 0.0)), *value(p)])
-        mids.append(mid)
+        rows.append([float(p.get("x", 0.0)), *value(p), float(mid), float(sharp)])
     if not rows:
         raise OptionError(f"{where}: its {what} has no points")
-    return _unique(_with_midpoints(_unique(np.array(rows, dtype=np.float64).reshape(-1, width)), mids))
+    return _curve(np.array(rows, dtype=np.float64).reshape(-1, width + 2), width, space, where, what)
+
+
+def _curve(nodes: np.ndarray, width: int, space: str, where: str, what: str) -> np.ndarray:
+    """Nodes (x, values..., midpoint, sharpness) as rcq's rows (x, values...)."""
+    nodes = nodes[np.argsort(nodes[:, 0], kind="stable")]
+    nodes = np.column_stack([_unique(nodes[:, :width]), nodes[:, width:]])
+    try:
+        rows = (vtkcurves.color_rows(nodes, space) if width == 4 else vtkcurves.opacity_rows(nodes))
+    except OptionError as exc:
+        raise OptionError(f"{where}: its {what}: {exc}") from None
+    return _unique(rows)
 
 
 def from_slicer_json(obj: dict, where: str) -> dict:
@@ -199,10 +200,6 @@ def from_paraview(obj, where: str) -> dict:
         raise OptionError(f"{where}: ParaView preset {name!r} is categorical (IndexedColors: a colour per label); "
                           "rcq's TF is continuous: use a preset with RGBPoints")
     space = p.get("ColorSpace", "RGB")
-    if space != "RGB":
-        raise OptionError(f"{where}: ParaView preset {name!r} interpolates its colours in {space!r}; rcq interpolates "
-                          "in RGB: set its Color Space to RGB in ParaView's Color Map Editor and export again (or "
-                          "write \"ColorSpace\": \"RGB\" in the file to accept RGB interpolation)")
     rgb = np.asarray(p.get("RGBPoints", []), dtype=np.float64)
     if rgb.size == 0 or rgb.size % 4:
         raise OptionError(f"{where}: ParaView preset {name!r} needs 'RGBPoints' (x r g b per point; got "
@@ -219,9 +216,14 @@ def from_paraview(obj, where: str) -> dict:
     op = op.reshape(-1, 4)
     for i, (x, _, mid, sharp) in enumerate(op):
         _check_shape(i, f"{x:g}", mid, sharp, where, f"ParaView preset {name!r}: opacity")
-    return {"name": name, "source": f"ParaView colour-map preset {name!r} ({os.path.basename(where)})",
-            "units": "data", "tf": {"type": "color_opacity", "color": _unique(rgb.reshape(-1, 4)).tolist(),
-                                    "opacity": _unique(_with_midpoints(_unique(op[:, :2]), op[:, 2])).tolist()}}
+    rgb = rgb.reshape(-1, 4)  # a preset's colour nodes are linear (midpoint 0.5, sharpness 0)
+    what = f"ParaView preset {name!r}"
+    color = _curve(np.column_stack([rgb, np.full(len(rgb), 0.5), np.zeros(len(rgb))]), 4, space, where,
+                   f"{what}'s colours")
+    opacity = _curve(op, 2, "RGB", where, f"{what}'s opacity")
+    return {"name": name, "source": f"ParaView colour-map preset {name!r} ({os.path.basename(where)})"
+            + (f", its {space} colour space sampled as VTK interpolates it" if space != "RGB" else ""),
+            "units": "data", "tf": {"type": "color_opacity", "color": color.tolist(), "opacity": opacity.tolist()}}
 
 
 def _pick(found: list, name: str | None, where: str, what: str):
@@ -274,10 +276,6 @@ def read_xml(path: str, name: str | None = None) -> dict:
         e = _pick(maps, name, path, "ParaView ColorMap")
         cmap = e.get("name", "")
         space = e.get("space", "RGB")
-        if space != "RGB":
-            raise OptionError(f"{path}: ParaView ColorMap {cmap!r} interpolates its colours in {space!r}; rcq "
-                              "interpolates in RGB: set its Color Space to RGB in ParaView and export again (or "
-                              "write space=\"RGB\" in the file to accept RGB interpolation)")
         try:
             rows = np.array([[float(p.get(k, "nan")) for k in ("x", "r", "g", "b", "o")] for p in e.iter("Point")])
         except ValueError:
@@ -289,9 +287,14 @@ def read_xml(path: str, name: str | None = None) -> dict:
             raise OptionError(f"{path}: ParaView ColorMap {cmap!r} has colours only (no 'o' opacity on its Points); a "
                               "volume needs an opacity curve: export it with its opacities")
         rows = _unique(rows)
+        lin = np.column_stack([np.full(len(rows), 0.5), np.zeros(len(rows))])  # linear nodes
+        what = f"ParaView ColorMap {cmap!r}"
+        color = _curve(np.column_stack([rows[:, :4], lin]), 4, space, path, f"{what}'s colours")
+        opacity = rows[:, [0, 4]]
         return {"name": cmap or os.path.basename(path), "units": "data",
-                "source": f"ParaView XML colour map {cmap!r} ({os.path.basename(path)})",
-                "tf": {"type": "color_opacity", "color": rows[:, :4].tolist(), "opacity": rows[:, [0, 4]].tolist()}}
+                "source": f"ParaView XML colour map {cmap!r} ({os.path.basename(path)})"
+                + (f", its {space} colour space sampled as VTK interpolates it" if space != "RGB" else ""),
+                "tf": {"type": "color_opacity", "color": color.tolist(), "opacity": opacity.tolist()}}
     raise OptionError(f"{path}: holds neither a 3D Slicer VolumeProperty nor a ParaView ColorMap")
 
 
