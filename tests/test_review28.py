@@ -137,3 +137,62 @@ def test_out_of_range_midpoint_or_sharpness_is_refused(tmp_path):
 
     with pytest.raises(OptionError, match="opacity point 1 .* sharpness 1.5; VTK's sharpness lies in"):
         _pv(tmp_path, Points=[0, 0, 0.5, 1.5, 1, 1, 0.5, 0])
+
+
+def _ct(tmp_path):
+    import nibabel as nib
+
+    a = np.full((16, 16, 16), -1000, np.int16)
+    a[4:12, 4:12, 4:12] = 1200
+    nib.save(nib.Nifti1Image(a, np.diag([0.5, 0.5, 0.5, 1.0])), str(tmp_path / "ct.nii.gz"))
+    return a
+
+
+def test_preset_rescaled_to_the_data_range(tmp_path):
+    """A ParaView preset saved normalised (0 to 1, as ParaView's own presets are) rendered on a CT of -1000 to
+    1200: ``--preset pv.json@data`` (ParaView's "Rescale to data range"), ``pv.json@-500,500`` (its "Rescale to
+    custom range").
+
+    Before: ``'preset' must be one of ... (got 'pv.json@data')``, and the file alone puts the whole map in
+    [0, 1] (every voxel beyond it: air and bone both fully opaque, bone and air the same red). After: the
+    colour map spans the data: Cool to Warm's blue at -1000, its grey (0.865) at 100, its red at 1200, the
+    opacity 0.5 at 100; @-500,500: grey at 0. Without the suffix the preset is as before (its values as they
+    are)."""
+    import subprocess
+    import sys
+
+    from rcq.scan import presets
+
+    data = _ct(tmp_path)
+    obj = {"Name": "c2w", "ColorSpace": "Diverging", "RGBPoints": COOL_TO_WARM, "Points": OPACITY}
+    (tmp_path / "pv.json").write_text(json.dumps([obj]), encoding="utf-8")
+    path = str(tmp_path / "pv.json")
+    tf, _ = presets.resolve(presets.load(path + "@data", data), data)
+    rgb, a = tf.eval_ref(np.array([-1000.0, 100.0, 1200.0]))
+    assert np.allclose(rgb[0], COOL_TO_WARM[1:4]) and np.allclose(rgb[2], COOL_TO_WARM[9:12])
+    assert np.allclose(rgb[1], 0.865, atol=2e-3) and np.allclose(a, [0, 0.5, 1])
+    tf, _ = presets.resolve(presets.load(path + "@-500,500", data), data)
+    rgb, a = tf.eval_ref(np.array([0.0]))
+    assert np.allclose(rgb[0], 0.865, atol=2e-3) and np.allclose(a, 0.5)
+    tf, _ = presets.resolve(presets.load(path, data), data)  # default unchanged
+    assert tf.points[0, 0] == 0.0 and tf.points[-1, 0] == 1.0
+    r = subprocess.run([sys.executable, "-m", "rcq", "scene", "ct.nii.gz", "--preset", "pv.json@data", "-o",
+                        "out/ct.xml"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "rescaled to [-1000, 1200]" in (tmp_path / "out" / "ct.xml").read_text()
+
+
+@pytest.mark.parametrize("suffix, said", [
+    ("@1,abc", "the suffix must be '@data' or '@LO,HI' with numbers"),
+    ("@5,1", r"must be finite lo < hi \(got 5, 1\)"),
+])
+def test_preset_rescale_bad_ranges_are_named(tmp_path, suffix, said):
+    from rcq.errors import OptionError
+    from rcq.scan import presets
+
+    (tmp_path / "pv.json").write_text(json.dumps([{"Name": "p", "RGBPoints": COOL_TO_WARM, "Points": OPACITY}]),
+                                      encoding="utf-8")
+    with pytest.raises(OptionError, match=said):
+        presets.load(str(tmp_path / "pv.json") + suffix, np.zeros(4))
+    with pytest.raises(OptionError, match="percentile units"):
+        presets.load("mr-generic@data", np.arange(8.0))

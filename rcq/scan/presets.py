@@ -27,8 +27,10 @@ over, and 99 % of the voxels up to 4000, metal allowed above) and
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 
@@ -111,8 +113,69 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
     return preset
 
 
+#: ``--preset FILE@data`` / ``FILE@LO,HI``: ParaView's "Rescale to data range" / "Rescale to custom range"
+_RESCALE = re.compile(r"^(?P<name>.+)@(?P<to>data|[^@,]+,[^@,]+)$")
+
+
+def rescaled(preset: Preset, lo: float, hi: float, where: str) -> Preset:
+    """``preset`` with each curve's values mapped linearly from its own first-to-last range onto [lo, hi], as
+    ParaView rescales a colour map and its opacity function (each over its own control points' range)."""
+    if preset.units != "data":
+        raise OptionError(f"{where}: a preset in percentile units follows each scan already; '@' rescales a "
+                          "preset in data units")
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise OptionError(f"{where}: the range to rescale to must be finite lo < hi (got {lo:g}, {hi:g}); a "
+                          "constant scan has no range to rescale to")
+    tf = copy.deepcopy(preset.tf)
+    kind = tf.get("type")
+
+    def fit(rows, key):
+        xs = np.array([float(r[0]) for r in rows])
+        span = xs[-1] - xs[0]
+        if len(xs) > 1 and not span > 0:
+            raise OptionError(f"{where}: its {key!r} spans no range ({xs[0]:g}); nothing to rescale")
+        new = lo + (xs - xs[0]) * ((hi - lo) / span) if len(xs) > 1 else np.array([lo])
+        new[-1] = hi if len(xs) > 1 else new[-1]
+        for r, v in zip(rows, new, strict=True):
+            r[0] = float(v)
+
+    if kind == "color_opacity":
+        fit(tf["color"], "color")
+        fit(tf["opacity"], "opacity")
+    elif kind == "linear":
+        fit(tf["points"], "points")
+    elif kind == "colormap":
+        tf["range"] = [lo, hi]
+        fit(tf["opacity"], "opacity")
+    else:
+        raise OptionError(f"{where}: '@' rescales TFs of type 'color_opacity', 'linear' or 'colormap' (got "
+                          f"{kind!r})")
+    transfer.from_json(tf)
+    return dataclasses.replace(preset, tf=tf, source=f"{preset.source}; rescaled to [{lo:g}, {hi:g}]")
+
+
 def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
-    """A bundled preset by name (``auto`` needs ``data``), or a preset or TF from a JSON file."""
+    """A bundled preset by name (``auto`` needs ``data``), or a preset or TF from a JSON file; a suffix
+    ``@data`` rescales it to the data's range (its smallest to its largest value), ``@LO,HI`` to [LO, HI]
+    (:func:`rescaled`). A name with an ``@`` of another form, or one that is a file, is taken as it is."""
+    m = _RESCALE.match(name_or_path)
+    if m and not os.path.exists(name_or_path):
+        base = load(m.group("name"), data)
+        if m.group("to") == "data":
+            if data is None:
+                raise OptionError(f"preset {name_or_path!r}: '@data' rescales to the scan's range; no data given")
+            finite = np.asarray(data, dtype=np.float64)
+            finite = finite[np.isfinite(finite)]
+            if finite.size == 0:
+                raise OptionError(f"preset {name_or_path!r}: '@data': the scan has no finite value")
+            lo, hi = float(finite.min()), float(finite.max())
+        else:
+            try:
+                lo, hi = (float(v) for v in m.group("to").split(","))
+            except ValueError:
+                raise OptionError(f"preset {name_or_path!r}: the suffix must be '@data' or '@LO,HI' with numbers "
+                                  f"(got '@{m.group('to')}')") from None
+        return rescaled(base, lo, hi, name_or_path)
     if name_or_path == "auto":
         if data is None:
             raise OptionError("preset 'auto' picks a preset from the data; no data given")

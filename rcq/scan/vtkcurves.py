@@ -10,10 +10,11 @@ opacity, sharpness 0) becomes exactly the line (with a knee at a midpoint other 
 is evaluated here as VTK evaluates it (``vtkColorTransferFunction::GetTable``, ``vtkPiecewiseFunction::
 GetTable`` and ``vtkMath``'s colour conversions, VTK 9) on a dense grid (:data:`DENSE` values a segment),
 and joined linearly through as few of those values as keep every one of them within :data:`TOLERANCE` of
-VTK's (greedily, the worst first). Between grid values the error is of the order of the curve's bend over
-one grid step: measured against VTK 9.7.2 on 20001 values a segment for the maps of rcq's tests (Cool to
-Warm, Lab, HSV, Step, sharpness 0.3 to 0.99), within :data:`TOLERANCE` plus 1e-3 (see
-tests/test_review28.py).
+VTK's (greedily, the worst first). The grid is :data:`DENSE` values evenly spaced in the segment and as many
+in the curve's own parameter (so a midpoint near an end or a sharpness near 1, where the curve is steep, is
+sampled as densely). Measured against VTK 9.7.2 on 20001 to 100001 values (tests/test_review28.py): Cool to
+Warm (Diverging) within 0.00185 with 35 points; random maps of 4 nodes in each colour space and random opacity
+curves of 5 nodes (midpoints 0.01 to 0.99, sharpness 0 to 1) within 0.00196 (1/510), 16 to 94 points.
 """
 
 from __future__ import annotations
