@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import drjit as dr
 import mitsuba as mi
@@ -254,7 +255,7 @@ def test_legacy_vtk_structured_points_are_read(tmp_path):
     (ASCII_VTI.replace('Name="density" format', 'Name="density" NumberOfComponents="3" format'),
      "its array 'density' has 3 components per voxel"),
     (ASCII_VTI.replace("414 451", "414"), "holds 23 values, its extent [0, 3, 0, 2, 0, 1] 24 points"),
-    ("lz4", "is compressed with 'vtkLZ4DataCompressor', which rcq does not read"),
+    ("lz4", "is compressed with 'vtkFooDataCompressor', which rcq does not read"),  # review28: LZ4 is read
 ])
 def test_vtk_files_rcq_cannot_render_are_named(tmp_path, text, said):
     """A mesh, an unstructured grid, a vector field, a truncated array and LZ4 compression: each refused in one
@@ -263,8 +264,9 @@ def test_vtk_files_rcq_cannot_render_are_named(tmp_path, text, said):
     from rcq.errors import SceneError
     from rcq.io.readers import read_scan
 
-    if text == "lz4":
+    if text == "lz4":  # a compressor VTK may add later
         path = _vtk_file(tmp_path, "lz4.vti")
+        Path(path).write_bytes(Path(path).read_bytes().replace(b"vtkLZ4DataCompressor", b"vtkFooDataCompressor"))
     else:
         path = tmp_path / ("x.vtk" if text.startswith("#") else "x.vti")
         path.write_text(text, encoding="utf-8")

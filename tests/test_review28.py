@@ -196,3 +196,24 @@ def test_preset_rescale_bad_ranges_are_named(tmp_path, suffix, said):
         presets.load(str(tmp_path / "pv.json") + suffix, np.zeros(4))
     with pytest.raises(OptionError, match="percentile units"):
         presets.load("mr-generic@data", np.arange(8.0))
+
+
+def test_lz4_compressed_vti_is_read(tmp_path):
+    """A ParaView user saves a scan with LZ4 compression (Save Data > Compressor Type: LZ4; VTK's
+    vtkLZ4DataCompressor), the fastest of ParaView's compressors, and runs ``rcq render ct.vti``.
+
+    Before: ``scan ... is compressed with 'vtkLZ4DataCompressor', which rcq does not read``. After: the file VTK
+    9.7.2 wrote (test_review21's lz4.vti) gives the int16 values bit for bit, as its zlib and LZMA twins do;
+    a damaged LZ4 block is one SceneError, not an lz4 traceback."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+    from tests.test_review21 import VALUES, _vtk_file
+
+    path = _vtk_file(tmp_path, "lz4.vti")
+    scan = read_scan(path)
+    assert scan.data.dtype == np.int16 and np.array_equal(scan.data, VALUES)
+    text = open(path, encoding="ascii").read()
+    assert "==8CFw/pX+" in text  # the one block after its base64 header: its first bytes made 0xff
+    (tmp_path / "bad.vti").write_text(text.replace("==8CFw/pX+", "==////////"), encoding="ascii")
+    with pytest.raises(SceneError, match="could not be decoded .*LZ4"):
+        read_scan(str(tmp_path / "bad.vti"))

@@ -5,7 +5,7 @@ A ``.vti`` (VTK's ``vtkXMLImageDataWriter``, ParaView's *Save Data*) holds one `
 axis c), and its arrays in ``<PointData>`` (a value per point: the voxel centres, as ITK's) or
 ``<CellData>`` (a value per cell, centred half a spacing in). Every encoding VTK writes is read:
 ``ascii``, inline ``binary`` (base64) and ``appended`` (raw or base64), uncompressed or compressed by
-zlib (VTK's and ParaView's default) or LZMA, with UInt32 or UInt64 headers, either byte order (the
+zlib (VTK's and ParaView's default), LZ4 (the ``lz4`` package's block decoder) or LZMA, with UInt32 or UInt64 headers, either byte order (the
 format's definition: VTK's "VTK File Formats", XML section). The array read is the ``Scalars`` the point
 (else cell) data names active, else its first (ParaView's ``vtkValidPointMask`` and ghost arrays passed
 over; with a warning where others remain); it must have one component.
@@ -35,18 +35,31 @@ _HOW = ("save it from ParaView (File > Save Data) or VTK (vtkXMLImageDataWriter)
         "scalar array, or as .mha (vtkMetaImageWriter)")
 
 
+def _lz4(block: bytes, want: int) -> bytes:
+    """One block of vtkLZ4DataCompressor (LZ4's block format, its size known from the header)."""
+    import lz4.block
+
+    try:
+        return lz4.block.decompress(block, uncompressed_size=want)
+    except lz4.block.LZ4BlockError as exc:
+        raise ValueError(f"LZ4: {exc}") from None
+
+
 def _decompressor(compressor: str | None, path: str):
+    """``decompress(block, want)`` for the file's compressor (``want``: the block's size, from its header)."""
     if compressor in (None, ""):
         return None
     if compressor == "vtkZLibDataCompressor":
-        return zlib.decompress
+        return lambda block, want: zlib.decompress(block)
     if compressor == "vtkLZMADataCompressor":
         import lzma
 
-        return lzma.decompress
+        return lambda block, want: lzma.decompress(block)
+    if compressor == "vtkLZ4DataCompressor":
+        return _lz4
     raise SceneError(f"scan {path!r} is compressed with {compressor!r}, which rcq does not read (it reads "
-                     "vtkZLibDataCompressor, ParaView's default, and vtkLZMADataCompressor): write it with zlib "
-                     "or no compression")
+                     "vtkZLibDataCompressor, ParaView's default, vtkLZ4DataCompressor and vtkLZMADataCompressor): "
+                     "write it with one of those or no compression")
 
 
 class _Source:
@@ -68,8 +81,8 @@ class _Source:
         nb, block, last = words[:3]
         out, at = [], 0
         for k, csize in enumerate(words[3:3 + nb]):
-            raw = self.decompress(blob[at:at + csize])
             want = last if (k == nb - 1 and last) else block
+            raw = self.decompress(blob[at:at + csize], want)
             if len(raw) != want:
                 raise SceneError(f"scan {self.path!r}: a compressed block inflates to {len(raw)} bytes, its header "
                                  f"says {want}: the file is damaged")
