@@ -5,8 +5,8 @@ A ``.vti`` (VTK's ``vtkXMLImageDataWriter``, ParaView's *Save Data*) holds one `
 axis c), and its arrays in ``<PointData>`` (a value per point: the voxel centres, as ITK's) or
 ``<CellData>`` (a value per cell, centred half a spacing in). Every encoding VTK writes is read:
 ``ascii``, inline ``binary`` (base64) and ``appended`` (raw or base64), uncompressed or compressed by
-zlib (VTK's and ParaView's default), LZ4 (the ``lz4`` package's block decoder) or LZMA, with UInt32 or UInt64 headers, either byte order (the
-format's definition: VTK's "VTK File Formats", XML section). The array read is the ``Scalars`` the point
+zlib (VTK's and ParaView's default), LZ4 (the ``lz4`` package's block decoder) or LZMA, with UInt32 or
+UInt64 headers, either byte order (the format's definition: VTK's "VTK File Formats", XML section). The array read is the ``Scalars`` the point
 (else cell) data names active, else its first (ParaView's ``vtkValidPointMask`` and ghost arrays passed
 over; with a warning where others remain); it must have one component.
 
