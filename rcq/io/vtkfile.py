@@ -1,14 +1,14 @@
 """VTK's image files: XML image data (``.vti``, read here) and legacy structured points (``.vtk``, SimpleITK).
 
 A ``.vti`` (VTK's ``vtkXMLImageDataWriter``, ParaView's *Save Data*) holds one ``<ImageData>`` with
-``Origin``, ``Spacing`` and (VTK 9) ``Direction`` (3 x 3, row-major: column c the direction of index
-axis c), and its arrays in ``<PointData>`` (a value per point: the voxel centres, as ITK's) or
-``<CellData>`` (a value per cell, centred half a spacing in). Every encoding VTK writes is read:
-``ascii``, inline ``binary`` (base64) and ``appended`` (raw or base64), uncompressed or compressed by
-zlib (VTK's and ParaView's default), LZ4 (the ``lz4`` package's block decoder) or LZMA, with UInt32 or
-UInt64 headers, either byte order (the format's definition: VTK's "VTK File Formats", XML section). The array read is the ``Scalars`` the point
-(else cell) data names active, else its first (ParaView's ``vtkValidPointMask`` and ghost arrays passed
-over; with a warning where others remain); it must have one component.
+``Origin``, ``Spacing`` and (VTK 9) ``Direction`` (3 x 3, row-major: column c the direction of index axis
+c), and its arrays in ``<PointData>`` (a value per point: the voxel centres, as ITK's) or ``<CellData>`` (a
+value per cell, centred half a spacing in). Every encoding VTK writes is read: ``ascii``, inline ``binary``
+(base64) and ``appended`` (raw or base64), uncompressed or compressed by zlib (VTK's and ParaView's
+default), LZ4 (the ``lz4`` package's block decoder) or LZMA, with UInt32 or UInt64 headers, either byte
+order (the format's definition: VTK's "VTK File Formats", XML section). The array read is the ``Scalars``
+the point (else cell) data names active, else its first (ParaView's ``vtkValidPointMask`` and ghost arrays
+passed over; with a warning where others remain); it must have one component.
 
 VTK's frame has no patient orientation: its coordinates are taken as ITK's physical space (LPS), as ITK
 and 3D Slicer take a legacy ``.vtk``'s (read by SimpleITK's VTK image reader), so the same volume saved
