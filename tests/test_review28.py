@@ -217,3 +217,26 @@ def test_lz4_compressed_vti_is_read(tmp_path):
     (tmp_path / "bad.vti").write_text(text.replace("==8CFw/pX+", "==////////"), encoding="ascii")
     with pytest.raises(SceneError, match="could not be decoded .*LZ4"):
         read_scan(str(tmp_path / "bad.vti"))
+
+
+def test_vti_refusals_do_not_say_the_file_is_damaged(tmp_path):
+    """A ParaView user saves a vector field (3 components) as .vti, or a file with a compressor rcq does not
+    know, and gets the reader's refusal.
+
+    Before: every such refusal came wrapped as ``scan 'x.vti': its VTK XML could not be read (scan 'x.vti': its
+    array 'density' has 3 components per voxel; ...): the file is damaged`` (SceneError is a ValueError, which
+    the reader's catch for bad attributes took in): a sound file called damaged. After: the refusal alone."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+    from tests.test_review21 import ASCII_VTI
+
+    texts = [ASCII_VTI.replace('Name="density" format', 'Name="density" NumberOfComponents="3" format'),
+             ASCII_VTI.replace('<VTKFile type="ImageData"', '<VTKFile compressor="vtkFooDataCompressor" '
+                               'type="ImageData"')]
+    for text, said in zip(texts, ("has 3 components per voxel", "is compressed with 'vtkFooDataCompressor'"),
+                          strict=True):
+        assert text != ASCII_VTI
+        (tmp_path / "x.vti").write_text(text, encoding="utf-8")
+        with pytest.raises(SceneError) as e:
+            read_scan(str(tmp_path / "x.vti"))
+        assert said in str(e.value) and "damaged" not in str(e.value), str(e.value)

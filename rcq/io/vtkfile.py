@@ -124,6 +124,8 @@ def read_vti(path: str):
     """A ``.vti`` as ``(data (Z, Y, X), spacing, origin, direction)``, the geometry in VTK's (LPS) frame."""
     try:
         return _read_vti(path)
+    except SceneError:  # (a ValueError too) a refusal that already says what is wrong
+        raise
     except ValueError as exc:  # an attribute that is not the number it should be (Origin, offset, ...)
         raise SceneError(f"scan {path!r}: its VTK XML could not be read ({exc}): the file is damaged") from None
 
