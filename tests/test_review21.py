@@ -484,7 +484,9 @@ def test_slicer_sample_distance_is_samples_per_voxel(tmp_path):
     ("m.vtu", '<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid" version="1.0"><UnstructuredGrid/></VTKFile>',
      "is VTK XML data of type 'UnstructuredGrid', not a Mitsuba scene: rcq renders"),
     ("p.pvti", '<?xml version="1.0"?>\n<VTKFile type="PImageData" version="1.0"><PImageData/></VTKFile>',
-     "of type 'PImageData', not a Mitsuba scene: rcq reads one .vti: merge its pieces"),
+     "is a parallel image (.pvti) that names no piece files"),  # review28: a .pvti is read
+    ("p.xml", '<?xml version="1.0"?>\n<VTKFile type="PImageData" version="1.0"><PImageData/></VTKFile>',
+     "of type 'PImageData', not a Mitsuba scene: name it .pvti"),
     ("ct.xml", ASCII_VTI, "of type 'ImageData', not a Mitsuba scene: name it .vti"),
 ])
 def test_other_vtk_xml_files_are_named(tmp_path, name, text, said):

@@ -240,3 +240,90 @@ def test_vti_refusals_do_not_say_the_file_is_damaged(tmp_path):
         with pytest.raises(SceneError) as e:
             read_scan(str(tmp_path / "x.vti"))
         assert said in str(e.value) and "damaged" not in str(e.value), str(e.value)
+
+
+def _piece_vti(extent, values) -> str:
+    e = " ".join(map(str, extent))
+    return (f'<?xml version="1.0"?>\n<VTKFile type="ImageData" version="1.0" byte_order="LittleEndian">\n'
+            f'<ImageData WholeExtent="{e}" Origin="1 2 3" Spacing="0.5 0.7 1.2" Direction="0 -1 0 1 0 0 0 0 1">\n'
+            f'<Piece Extent="{e}"><PointData Scalars="density">\n'
+            f'<DataArray type="Int16" Name="density" format="ascii">{" ".join(map(str, values))}</DataArray>\n'
+            '</PointData></Piece></ImageData></VTKFile>\n')
+
+
+def _pvti(tmp_path, pieces, whole="0 2 0 1 0 3"):
+    refs = "".join(f'<Piece Extent="{" ".join(map(str, e))}" Source="ct_{i}.vti"/>\n' for i, (e, _) in
+                   enumerate(pieces))
+    (tmp_path / "ct.pvti").write_text(
+        '<?xml version="1.0"?>\n<VTKFile type="PImageData" version="1.0" byte_order="LittleEndian">\n'
+        f'<PImageData WholeExtent="{whole}" GhostLevel="0" Origin="1 2 3" Spacing="0.5 0.7 1.2">\n'
+        '<PPointData Scalars="density"><PDataArray type="Int16" Name="density"/></PPointData>\n'
+        f'{refs}</PImageData></VTKFile>\n', encoding="utf-8")
+    for i, (e, v) in enumerate(pieces):
+        (tmp_path / f"ct_{i}.vti").write_text(_piece_vti(e, v), encoding="utf-8")
+    return str(tmp_path / "ct.pvti")
+
+
+def test_pvti_pieces_are_put_together(tmp_path):
+    """A ParaView user saves a scan from a parallel (MPI) session, or with Save Data's number of pieces: a
+    ``.pvti`` naming its pieces' ``.vti`` files, and runs ``rcq render ct.pvti``.
+
+    Before: ``rcq: error: unknown scan type 'ct.pvti'`` (or the .vti reader: 'VTK XML of type 'PImageData''). After:
+    the pieces (here, written by hand: a 3x2x4 grid in two pieces of z 0..2 and 2..3, sharing the plane z = 2,
+    as VTK's point-data pieces do) are put together: the values v = x + 3 y + 6 z everywhere, the geometry that
+    of the pieces (voxel (0, 0, 1) at (1, 2, 4.2), as the single .vti's); a missing piece file and a gap in the
+    whole extent are named."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+    from tests.test_review21 import _voxel_centre_lps
+
+    z, y, x = np.mgrid[0:4, 0:2, 0:3]
+    v = (x + 3 * y + 6 * z).astype(np.int16)
+    path = _pvti(tmp_path, [((0, 2, 0, 1, 0, 2), v[0:3].ravel()), ((0, 2, 0, 1, 2, 3), v[2:4].ravel())])
+    scan = read_scan(path)
+    assert scan.data.dtype == np.int16 and np.array_equal(scan.data, v)
+    assert np.allclose(_voxel_centre_lps(scan, (0, 0, 1)), (1, 2, 4.2), atol=1e-12)
+    assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (1, 2.5, 3), atol=1e-12)
+    (tmp_path / "ct_1.vti").unlink()
+    with pytest.raises(SceneError, match="Piece 2's file 'ct_1.vti' does not exist"):
+        read_scan(path)
+    path = _pvti(tmp_path, [((0, 2, 0, 1, 0, 1), v[0:2].ravel()), ((0, 2, 0, 1, 3, 3), v[3:4].ravel())])
+    with pytest.raises(SceneError, match=r"leave 6 of its points without a value \(the first at index \(0, 0, 2\)\)"):
+        read_scan(path)
+
+
+def test_pvti_matches_vtks_reader(tmp_path):
+    """VTK 9.7.2's vtkXMLPImageDataWriter (3 pieces, ghost level 1: overlapping pieces with vtkGhostType
+    arrays, zlib) from VTK's wavelet source on a 4x3x5 grid, read by rcq and by vtkXMLPImageDataReader:
+    the same float32 values bit for bit and the same point positions."""
+    vtk = pytest.importorskip("vtk")
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    from rcq.io.readers import read_scan
+
+    src = vtk.vtkRTAnalyticSource()
+    src.SetWholeExtent(0, 3, 0, 2, 0, 4)
+    info = vtk.vtkImageChangeInformation()
+    info.SetInputConnection(src.GetOutputPort())
+    info.SetOutputSpacing(0.5, 0.7, 1.2)
+    info.SetOutputOrigin(1, 2, 3)
+    w = vtk.vtkXMLPImageDataWriter()
+    w.SetInputConnection(info.GetOutputPort())
+    w.SetFileName(str(tmp_path / "w.pvti"))
+    w.SetNumberOfPieces(3)
+    w.SetStartPiece(0)
+    w.SetEndPiece(2)
+    w.SetGhostLevel(1)
+    w.Write()
+    r = vtk.vtkXMLPImageDataReader()
+    r.SetFileName(str(tmp_path / "w.pvti"))
+    r.Update()
+    out = r.GetOutput()
+    ref = vtk_to_numpy(out.GetPointData().GetArray("RTData")).reshape(5, 3, 4)
+    scan = read_scan(str(tmp_path / "w.pvti"))
+    assert scan.data.dtype == np.float32 and np.array_equal(scan.data, ref)
+    from tests.test_review21 import _voxel_centre_lps
+
+    for ijk in ((0, 0, 0), (3, 2, 4), (1, 2, 3)):
+        pid = out.ComputePointId(list(ijk))
+        assert np.allclose(_voxel_centre_lps(scan, ijk), out.GetPoint(pid), atol=1e-12)

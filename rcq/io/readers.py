@@ -17,6 +17,7 @@ Formats, by extension (a folder is a DICOM series):
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
 ``.vti``              VTK XML image data (:mod:`rcq.io.vtkfile`; VTK's frame taken as LPS)
+``.pvti``             ParaView's parallel image: its pieces' ``.vti`` files put together
 ``.vtk``              VTK legacy structured points (SimpleITK; LPS, as ITK and Slicer)
 a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       sorted by position; rescale applied)
@@ -60,7 +61,7 @@ BIGGEST = float(np.finfo(np.float32).max) / 2
 NIFTI_EXTENSIONS = (".nii", ".nii.gz", ".hdr")
 SITK_EXTENSIONS = NIFTI_EXTENSIONS + (".nrrd", ".nhdr", ".mha", ".mhd")
 #: VTK's image files: XML image data (rcq.io.vtkfile) and legacy structured points (SimpleITK's VTK reader)
-VTK_EXTENSIONS = (".vti", ".vtk")
+VTK_EXTENSIONS = (".vti", ".pvti", ".vtk")
 #: one slice of a DICOM series: its whole series is read (the folder's series that holds it)
 DICOM_EXTENSIONS = (".dcm", ".ima")
 RAW_EXTENSIONS = (".raw", ".img", ".bin", ".dat")
@@ -954,7 +955,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path, volume=volume)
     elif low.endswith(MGH_EXTENSIONS):
         scan = _read_nifti_sheared(path, "nibabel could not read it as MGH", volume)
-    elif low.endswith(".vti"):
+    elif low.endswith((".vti", ".pvti")):  # .pvti: ParaView's parallel image, its pieces' .vti files
         from rcq.io.vtkfile import read_vti
 
         data, spc, origin, direction = read_vti(path)

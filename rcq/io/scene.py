@@ -103,7 +103,7 @@ def _root(path: str):
     if root.tag == "VTKFile":  # else Mitsuba's "invalid version number" for VTK's version="1.0"
         kind = root.get("type", "?")
         todo = ("name it .vti: rcq reads VTK image data as a scan" if kind == "ImageData" else
-                "rcq reads one .vti: merge its pieces into one (ParaView: open it, File > Save Data as .vti)"
+                "name it .pvti: rcq reads a parallel image (its pieces' .vti files beside it) as a scan"
                 if kind == "PImageData" else
                 "rcq renders Mitsuba XML scenes and scans on a regular grid (.vti, .vtk structured points, .nrrd, "
                 ".mha, ...): resample it to an image (ParaView's Resample To Image) and save it as .vti")

@@ -18,6 +18,7 @@ as ``.vtk``, ``.vti`` or ``.mha`` lands in the same place.
 from __future__ import annotations
 
 import base64
+import os
 import re
 import warnings
 import xml.etree.ElementTree as ET
@@ -130,13 +131,16 @@ def read_vti(path: str):
         raise SceneError(f"scan {path!r}: its VTK XML could not be read ({exc}): the file is damaged") from None
 
 
-def _read_vti(path: str):
+def _read_vti(path: str, piece_of: str | None = None):
+    """read_vti's work; ``piece_of`` (a .pvti's path): return the piece as a dict with its extent instead."""
     head, appended = _split(path)
     try:
         root = ET.fromstring(head)
     except ET.ParseError as exc:
         raise SceneError(f"scan {path!r} is not VTK XML image data (its XML does not parse: {exc})") from None
     kind = root.get("type")
+    if root.tag == "VTKFile" and kind == "PImageData" and piece_of is None:
+        return _read_pvti(path, root)
     if root.tag != "VTKFile" or kind != "ImageData":
         what = f"VTK XML of type {kind!r}" if root.tag == "VTKFile" else f"XML whose root is <{root.tag}>"
         raise SceneError(f"scan {path!r} is {what}, not image data (type 'ImageData'): rcq renders a regular "
@@ -227,10 +231,77 @@ def _read_vti(path: str):
         raise SceneError(f"scan {path!r}: its array {name!r} holds {values.size} values, its extent "
                          f"{extent.tolist()} {count} {'cells' if cells else 'points'}: the file is truncated")
     data = values.reshape(shape[::-1]).astype(dt.newbyteorder("="))  # x fastest: (Z, Y, X)
+    if piece_of is not None:
+        return {"data": data, "extent": extent, "cells": cells, "name": name, "origin": origin, "spacing": spacing,
+                "direction": direction}
     if cells:  # a cell's value sits at its centre, half a spacing in from the cell's first point
         origin = origin + direction @ (0.5 * spacing)
     first = np.array(extent[::2], dtype=np.float64)  # a piece whose extent starts past 0: its first point
     origin = origin + direction @ (spacing * first)
+    return data, spacing, origin, direction
+
+
+def _read_pvti(path: str, root) -> tuple:
+    """A ParaView parallel image (``.pvti``: vtkXMLPImageDataWriter, ParaView's Save Data of a distributed
+    image): its ``<Piece Extent Source>`` files (``.vti``, beside it) put together over its ``WholeExtent``.
+    Pieces may overlap (the shared plane of point data, ghost levels): the overlap holds the same values, the
+    later piece's kept. Every point (or cell) of the whole extent must come from a piece."""
+    image = root.find("PImageData")
+    pieces = image.findall("Piece")
+    if not pieces:
+        raise SceneError(f"scan {path!r} is a parallel image (.pvti) that names no piece files")
+    try:
+        whole = np.array(image.get("WholeExtent", "").split(), dtype=np.int64)
+    except ValueError:
+        whole = np.zeros(0, np.int64)
+    if whole.size != 6:
+        raise SceneError(f"scan {path!r}: its PImageData's WholeExtent must be 6 integers (got "
+                         f"{image.get('WholeExtent')!r})")
+    folder = os.path.dirname(os.path.abspath(path))
+    parts = []
+    for i, p in enumerate(pieces):
+        src = p.get("Source")
+        if not src:
+            raise SceneError(f"scan {path!r}: its Piece {i + 1} names no Source file")
+        file = os.path.join(folder, src)
+        if not os.path.isfile(file):
+            raise SceneError(f"scan {path!r}: its Piece {i + 1}'s file {src!r} does not exist (a .pvti is read with "
+                             "its piece files, in the folder beside it: copy them together)")
+        parts.append(_read_vti(file, piece_of=path))
+    first = parts[0]
+    for i, part in enumerate(parts[1:], 2):
+        same = (part["cells"] == first["cells"] and part["name"] == first["name"]
+                and np.allclose(part["spacing"], first["spacing"]) and np.allclose(part["origin"], first["origin"])
+                and np.allclose(part["direction"], first["direction"]))
+        if not same:
+            raise SceneError(f"scan {path!r}: its pieces 1 and {i} differ in their array ({first['name']!r}, "
+                             f"{part['name']!r}), its kind (point or cell data), origin, spacing or direction: they "
+                             "are not pieces of one image")
+    cells = first["cells"]
+    shape = whole[1::2] - whole[::2] + (0 if cells else 1)
+    if np.any(shape < 1):
+        raise SceneError(f"scan {path!r}: its WholeExtent {whole.tolist()} holds no voxels")
+    dtype = np.result_type(*[part["data"].dtype for part in parts])
+    data = np.zeros(shape[::-1], dtype=dtype)
+    have = np.zeros(shape[::-1], dtype=bool)
+    for part in parts:
+        lo = part["extent"][::2] - whole[::2]
+        hi = lo + np.array(part["data"].shape[::-1])
+        if np.any(lo < 0) or np.any(hi > shape):
+            raise SceneError(f"scan {path!r}: a piece's extent {part['extent'].tolist()} lies outside its "
+                             f"WholeExtent {whole.tolist()}")
+        at = tuple(slice(int(a), int(b)) for a, b in zip(lo[::-1], hi[::-1], strict=True))
+        data[at] = part["data"]
+        have[at] = True
+    if not have.all():
+        z, y, x = np.argwhere(~have)[0]
+        raise SceneError(f"scan {path!r}: its pieces leave {int(np.count_nonzero(~have))} of its "
+                         f"{'cells' if cells else 'points'} without a value (the first at index ({x + whole[0]}, "
+                         f"{y + whole[2]}, {z + whole[4]})): a piece file is missing from the .pvti")
+    origin, spacing, direction = first["origin"], first["spacing"], first["direction"]
+    if cells:
+        origin = origin + direction @ (0.5 * spacing)
+    origin = origin + direction @ (spacing * whole[::2].astype(np.float64))
     return data, spacing, origin, direction
 
 
