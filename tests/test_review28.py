@@ -327,3 +327,25 @@ def test_pvti_matches_vtks_reader(tmp_path):
     for ijk in ((0, 0, 0), (3, 2, 4), (1, 2, 3)):
         pid = out.ComputePointId(list(ijk))
         assert np.allclose(_voxel_centre_lps(scan, ijk), out.GetPoint(pid), atol=1e-12)
+
+
+@pytest.mark.parametrize("rgb_points, x, want", [
+    # dark purple to light green: white (M 99.4) between them, the hue turned by VTK 9's signed difference
+    ([0, 0.122, 0.065, 0.232, 1, 0.493, 0.942, 0.729], 0.15, [0.507728, 0.178079, 0.351045]),
+    ([0, 0.122, 0.065, 0.232, 1, 0.493, 0.942, 0.729], 0.3, [0.837846, 0.513669, 0.476410]),
+    ([0, 0.122, 0.065, 0.232, 1, 0.493, 0.942, 0.729], 0.7, [0.828471, 1.0, 0.907006]),
+    # a nearly grey end (saturation under 0.05) takes the other end's hue: VTK's curve jumps just past the node
+    ([0, 0.982, 0.951, 0.927, 1, 0.827, 0.532, 0.3], 0.001, [0.962585, 0.956899, 0.924405]),
+])
+def test_diverging_hue_path_is_vtk_9s(tmp_path, rgb_points, x, want):
+    """Diverging maps whose ends' hues lie more than pi apart, or whose one end is nearly grey: VTK 9.7.2's
+    vtkColorTransferFunction values (recorded here, so the check runs without VTK).
+
+    Before this fix (VTK 8's hue interpolation, (1 - s) h1 + s h2, and the curve tied to the node's colour at
+    its ends): up to 0.84 off (0.000, 0.656, 0.772 against VTK's 0.838, 0.514, 0.476 at 0.3) and 0.02 at 0.001.
+    After: within the tolerance (1/510)."""
+    from rcq.scan import vtkcurves
+
+    tf = _pv(tmp_path, ColorSpace="Diverging", RGBPoints=rgb_points)
+    rgb, _ = tf.eval_ref(np.array([x]))
+    assert np.abs(rgb[0] - want).max() <= vtkcurves.TOLERANCE + 1e-6, rgb[0]

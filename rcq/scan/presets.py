@@ -136,6 +136,9 @@ def rescaled(preset: Preset, lo: float, hi: float, where: str) -> Preset:
             raise OptionError(f"{where}: its {key!r} spans no range ({xs[0]:g}); nothing to rescale")
         new = lo + (xs - xs[0]) * ((hi - lo) / span) if len(xs) > 1 else np.array([lo])
         new[-1] = hi if len(xs) > 1 else new[-1]
+        for i in range(1, len(new)):  # values a float32 step apart may meet when the range shrinks: kept apart
+            if new[i] <= new[i - 1]:
+                new[i] = float(np.nextafter(np.float32(new[i - 1]), np.float32(np.inf)))
         for r, v in zip(rows, new, strict=True):
             r[0] = float(v)
 

@@ -12,9 +12,12 @@ GetTable`` and ``vtkMath``'s colour conversions, VTK 9) on a dense grid (:data:`
 and joined linearly through as few of those values as keep every one of them within :data:`TOLERANCE` of
 VTK's (greedily, the worst first). The grid is :data:`DENSE` values evenly spaced in the segment and as many
 in the curve's own parameter (so a midpoint near an end or a sharpness near 1, where the curve is steep, is
-sampled as densely). Measured against VTK 9.7.2 on 20001 to 100001 values (tests/test_review28.py): Cool to
-Warm (Diverging) within 0.00185 with 35 points; random maps of 4 nodes in each colour space and random opacity
-curves of 5 nodes (midpoints 0.01 to 0.99, sharpness 0 to 1) within 0.00196 (1/510), 16 to 94 points.
+sampled as densely). Where VTK's curve jumps (a step; a Diverging end that is nearly grey takes the other
+end's hue, so the curve leaves the node's colour at once) rcq's jumps over a millionth of the segment.
+Measured against VTK 9.7.2 (tests/test_review28.py and the same on random maps): Cool to Warm (Diverging)
+within 0.00185 with 35 points; 60 random maps of 3 nodes in each colour space and 60 random opacity curves
+(midpoints 0 to 1, sharpness 0 to 1) on 30001 values each within 1/510 but for at most 3 of the 1.8 million
+values a space, each within a millionth of a segment of a jump; up to 94 points a map.
 """
 
 from __future__ import annotations
@@ -102,6 +105,23 @@ def _hsv_to_rgb(hsv):
     return (s[..., None] * rgb + (1 - s[..., None])) * v[..., None]
 
 
+def _signed_angle_diff(a1: float, a2: float) -> float:
+    """VTK 9's vtkColorTransferFunctionSignedAngleDiff, as written (a difference above pi is turned into
+    2 pi minus it, keeping its sign positive)."""
+    d = a1 - a2
+    if d >= 0.0:
+        while d >= 2 * np.pi:
+            d -= 2 * np.pi
+        if d > np.pi:
+            d = 2 * np.pi - d
+    else:
+        while d <= -2 * np.pi:
+            d += 2 * np.pi
+        if d < -np.pi:
+            d = d + 2 * np.pi
+    return d
+
+
 def _diverging(s, rgb1, rgb2):
     """Moreland's diverging interpolation (VTK's vtkColorTransferFunctionInterpolateDiverging), for s an array."""
     def msh(rgb):
@@ -118,8 +138,7 @@ def _diverging(s, rgb1, rgb2):
         return m[2] + spin if m[2] > -0.3 * np.pi else m[2] - spin
 
     m1, m2 = msh(np.asarray(rgb1, float)), msh(np.asarray(rgb2, float))
-    diff = abs(m1[2] - m2[2]) % (2 * np.pi)
-    diff = 2 * np.pi - diff if diff > np.pi else diff
+    diff = abs(_signed_angle_diff(m1[2], m2[2]))
     s = np.asarray(s, float)
     out = np.empty(s.shape + (3,))
     if m1[1] > 0.05 and m2[1] > 0.05 and diff > 0.33 * np.pi:  # two saturated ends: white between them
@@ -139,6 +158,7 @@ def _diverging_run(s, m1, m2, adjust):
     elif m2[1] < 0.05 and m1[1] > 0.05:
         m2[2] = adjust(m1, m2[0])
     m = (1 - s)[:, None] * m1 + s[:, None] * m2
+    m[:, 2] = m1[2] + s * _signed_angle_diff(m2[2], m1[2])  # VTK 9: the hue by its signed difference
     lab = np.stack([m[:, 0] * np.cos(m[:, 1]), m[:, 0] * np.sin(m[:, 1]) * np.cos(m[:, 2]),
                     m[:, 0] * np.sin(m[:, 1]) * np.sin(m[:, 2])], -1)
     return _lab_to_rgb(lab)
@@ -246,6 +266,14 @@ def _grid(mid: float, sharp: float, steps: bool) -> np.ndarray:
     return np.unique(np.clip(np.concatenate([np.linspace(0.0, 1.0, DENSE + 1), s]), 0.0, 1.0))
 
 
+def _beside(x: float, x1: float, x2: float, side: int) -> float:
+    """A value just beside ``x`` (``side`` +1: above, -1: below) for a jump of VTK's curve on [x1, x2]: a
+    millionth of the segment away, and at least two float32 steps (the kernel's), so that the jump survives
+    float32 and a rescaling of the TF's values."""
+    step = max(1e-6 * (x2 - x1), 2 * float(np.spacing(np.float32(max(abs(x), 1e-30)))))
+    return float(x + side * step)
+
+
 def _sampled(nodes: np.ndarray, width: int, segment, straight, tol: float, steps: bool = True) -> np.ndarray:
     """Rows (x, values...) joining ``nodes`` (x, values..., midpoint, sharpness) as VTK draws them."""
     rows = [nodes[0, :width]]
@@ -259,7 +287,7 @@ def _sampled(nodes: np.ndarray, width: int, segment, straight, tol: float, steps
         elif steps and sharp > 0.99:
             m = min(max(mid, 0.00001), 0.99999)
             xm = x1 + m * (x2 - x1)  # a step at the midpoint: as steep as float32 allows
-            below = float(np.nextafter(np.float32(xm), np.float32(-np.inf)))
+            below = _beside(xm, x1, x2, -1)
             if x1 < below < xm:
                 rows.append(np.concatenate([[below], y1]))
             rows.append(np.concatenate([[xm], y2]))
@@ -272,7 +300,14 @@ def _sampled(nodes: np.ndarray, width: int, segment, straight, tol: float, steps
             xs = x1 + s * (x2 - x1)
             ys[0], ys[-1] = segment(np.array([0.0, 1.0]), y1, y2, mid, sharp)
             idx = _thin(s, ys, tol)
+            # VTK's curve need not start or end at its nodes' values (Diverging gives a nearly grey end the hue
+            # of the other): it jumps there, at the node, and so does rcq's, within one float32 step
+            up, down = _beside(x1, x1, x2, 1), _beside(x2, x1, x2, -1)
+            if np.abs(ys[0] - y1).max() > tol / 2 and x1 < up < down:
+                rows.append(np.concatenate([[up], ys[0]]))
             rows.extend(np.column_stack([xs[idx[1:-1]], ys[idx[1:-1]]]))
+            if np.abs(ys[-1] - y2).max() > tol / 2 and up < down < x2:
+                rows.append(np.concatenate([[down], ys[-1]]))
         rows.append(nodes[i + 1, :width])
     return np.array(rows)
 
@@ -292,7 +327,7 @@ def color_rows(nodes, space: str = "RGB", hsv_wrap: bool = True, tol: float = TO
             if nodes[i - 1, 5] > 0.99:  # a sharpness above 0.99 overrides it: a step at the midpoint
                 rows.extend(_sampled(nodes[i - 1:i + 1], 4, None, None, tol)[1:])
                 continue
-            above = float(np.nextafter(np.float32(nodes[i - 1, 0]), np.float32(np.inf)))
+            above = _beside(nodes[i - 1, 0], nodes[i - 1, 0], nodes[i, 0], 1)
             if above < nodes[i, 0]:
                 rows.append(np.concatenate([[above], nodes[i, 1:4]]))
             rows.append(nodes[i, :4])
