@@ -349,3 +349,42 @@ def test_diverging_hue_path_is_vtk_9s(tmp_path, rgb_points, x, want):
     tf = _pv(tmp_path, ColorSpace="Diverging", RGBPoints=rgb_points)
     rgb, _ = tf.eval_ref(np.array([x]))
     assert np.abs(rgb[0] - want).max() <= vtkcurves.TOLERANCE + 1e-6, rgb[0]
+
+
+def test_paraview_time_series_and_multiblock_files(tmp_path):
+    """A ParaView user saves a scan from a pipeline as a time series (``.pvd``: ParaView's Save Data of a
+    dataset with time, or a collection) or a multiblock data set (``.vtm``), each naming ``.vti`` files, and
+    runs ``rcq render series.pvd``.
+
+    Before: ``rcq render``: 'is VTK XML data of type 'Collection', not a Mitsuba scene: ... resample it to an
+    image (ParaView's Resample To Image) and save it as .vti' (the data is an image already), and ``rcq scene``:
+    'raw voxels (.raw, .img, .bin, .dat) need their layout'. After: a .vtm or .pvd naming one .vti is read as
+    that .vti (the same values); one naming several is refused listing them (with their timesteps) and the
+    command for one; one naming a mesh (.vtu) is refused as not image data."""
+    import subprocess
+    import sys
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+    from tests.test_review21 import VALUES, _vtk_file
+
+    (tmp_path / "blocks").mkdir()
+    _vtk_file(tmp_path / "blocks", "default.vti")
+    (tmp_path / "mb.vtm").write_text('<?xml version="1.0"?>\n<VTKFile type="vtkMultiBlockDataSet" version="1.0">'
+                                     '<vtkMultiBlockDataSet><DataSet index="0" file="blocks/default.vti"/>'
+                                     '</vtkMultiBlockDataSet></VTKFile>', encoding="utf-8")
+    scan = read_scan(str(tmp_path / "mb.vtm"))
+    assert np.array_equal(scan.data, VALUES)
+    steps = "".join(f'<DataSet timestep="{i}" part="0" file="blocks/t{i}.vti"/>' for i in range(6))
+    (tmp_path / "s.pvd").write_text(f'<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1"><Collection>'
+                                    f'{steps}</Collection></VTKFile>', encoding="utf-8")
+    with pytest.raises(SceneError, match=r"time series \(.pvd\) of 6 data files \(blocks/t0.vti \(timestep 0\), "
+                                         r".*, \.\.\.\); rcq renders one image: name one of them"):
+        read_scan(str(tmp_path / "s.pvd"))
+    r = subprocess.run([sys.executable, "-m", "rcq", "render", "s.pvd", "-o", "x.png"], cwd=tmp_path,
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "rcq render blocks/t0.vti" in r.stderr, r.stderr
+    (tmp_path / "m.pvd").write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1"><Collection>'
+                                    '<DataSet timestep="0" file="mesh.vtu"/></Collection></VTKFile>', encoding="utf-8")
+    with pytest.raises(SceneError, match="holds 'mesh.vtu', not image data"):
+        read_scan(str(tmp_path / "m.pvd"))

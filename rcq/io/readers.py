@@ -18,6 +18,7 @@ Formats, by extension (a folder is a DICOM series):
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
 ``.vti``              VTK XML image data (:mod:`rcq.io.vtkfile`; VTK's frame taken as LPS)
 ``.pvti``             ParaView's parallel image: its pieces' ``.vti`` files put together
+``.pvd``, ``.vtm``     ParaView's time series or multiblock file naming one ``.vti`` (several: refused, named)
 ``.vtk``              VTK legacy structured points (SimpleITK; LPS, as ITK and Slicer)
 a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       sorted by position; rescale applied)
@@ -61,7 +62,7 @@ BIGGEST = float(np.finfo(np.float32).max) / 2
 NIFTI_EXTENSIONS = (".nii", ".nii.gz", ".hdr")
 SITK_EXTENSIONS = NIFTI_EXTENSIONS + (".nrrd", ".nhdr", ".mha", ".mhd")
 #: VTK's image files: XML image data (rcq.io.vtkfile) and legacy structured points (SimpleITK's VTK reader)
-VTK_EXTENSIONS = (".vti", ".pvti", ".vtk")
+VTK_EXTENSIONS = (".vti", ".pvti", ".vtk", ".pvd", ".vtm")  # .pvd, .vtm: ParaView's collections of one .vti
 #: one slice of a DICOM series: its whole series is read (the folder's series that holds it)
 DICOM_EXTENSIONS = (".dcm", ".ima")
 RAW_EXTENSIONS = (".raw", ".img", ".bin", ".dat")
@@ -938,6 +939,11 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         header = next((h for h in (path[:-4] + ".hdr", path[:-4] + ".HDR") if os.path.isfile(h)), None)
         if header is not None:
             path, low = header, header.lower()
+    if low.endswith((".pvd", ".vtm")):  # ParaView's time series or multiblock file: the one .vti it names
+        from rcq.io.vtkfile import collection_member
+
+        path = collection_member(path)
+        low = path.lower()
     if os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + MGH_EXTENSIONS
                                                          + (".npy", ".vol")):
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),

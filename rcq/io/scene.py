@@ -105,6 +105,8 @@ def _root(path: str):
         todo = ("name it .vti: rcq reads VTK image data as a scan" if kind == "ImageData" else
                 "name it .pvti: rcq reads a parallel image (its pieces' .vti files beside it) as a scan"
                 if kind == "PImageData" else
+                "name it .pvd or .vtm: rcq reads a ParaView collection naming one .vti as a scan"
+                if kind in ("Collection", "vtkMultiBlockDataSet") else
                 "rcq renders Mitsuba XML scenes and scans on a regular grid (.vti, .vtk structured points, .nrrd, "
                 ".mha, ...): resample it to an image (ParaView's Resample To Image) and save it as .vti")
         raise SceneError(f"scene file {path!r} is VTK XML data of type {kind!r}, not a Mitsuba scene: {todo}")

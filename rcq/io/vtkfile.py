@@ -305,6 +305,44 @@ def _read_pvti(path: str, root) -> tuple:
     return data, spacing, origin, direction
 
 
+#: ParaView's collections: a time series (``.pvd``) and a multiblock data set (``.vtm``), files that name others
+COLLECTION_EXTENSIONS = (".pvd", ".vtm")
+
+
+def collection_member(path: str) -> str:
+    """The one image file (``.vti``, ``.pvti``) a ParaView ``.pvd`` (a time series: ``<DataSet timestep file>``)
+    or ``.vtm`` (a multiblock data set: ``<DataSet file>`` in ``<Block>``) names, its path beside it; a
+    SceneError naming them where it names several (rcq renders one image: the user names one) or none."""
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise SceneError(f"scan {path!r} is not VTK XML (its XML does not parse: {exc})") from None
+    kind = root.get("type", "?")
+    if root.tag != "VTKFile" or kind not in ("Collection", "vtkMultiBlockDataSet"):
+        raise SceneError(f"scan {path!r} is not a ParaView collection (.pvd) or multiblock (.vtm) file (its root "
+                         f"is <{root.tag}> of type {kind!r})")
+    entries = [e for e in root.iter("DataSet") if e.get("file")]
+    folder = os.path.dirname(os.path.abspath(path))
+    what = "time series (.pvd)" if kind == "Collection" else "multiblock data set (.vtm)"
+    if not entries:
+        raise SceneError(f"scan {path!r}: this ParaView {what} names no data file")
+    if len(entries) > 1:
+        listed = ", ".join(e.get("file") + (f" (timestep {e.get('timestep')})" if e.get("timestep") else "")
+                           for e in entries[:4]) + (", ..." if len(entries) > 4 else "")
+        first = os.path.join(os.path.dirname(path), entries[0].get("file"))
+        raise SceneError(f"scan {path!r} is a ParaView {what} of {len(entries)} data files ({listed}); rcq renders "
+                         f"one image: name one of them (e.g. rcq render {first})")
+    member = os.path.join(folder, entries[0].get("file"))
+    if not member.lower().endswith((".vti", ".pvti")):
+        raise SceneError(f"scan {path!r}: this ParaView {what} holds {entries[0].get('file')!r}, not image data "
+                         f"(.vti): rcq renders a regular grid; resample it to an image (ParaView's Resample To "
+                         f"Image) and {_HOW}")
+    if not os.path.isfile(member):
+        raise SceneError(f"scan {path!r}: its data file {entries[0].get('file')!r} does not exist (a .pvd or .vtm "
+                         "is read with the files it names, beside it)")
+    return member
+
+
 def check_legacy(path: str) -> None:
     """Refuse a legacy ``.vtk`` that is not structured points (image data), the one kind ITK reads, naming it."""
     with open(path, "rb") as fh:
