@@ -22,10 +22,14 @@ def _pv(tmp_path, **preset):
     return tf
 
 
-def _vtk_color(space: str, rgb_points, xs):
+def _vtk_color(space: str, rgb_points, xs, wrap: int = 0, log: bool = False):
+    """VTK's colours, set as ParaView applies a preset (HSVWrap 0 unless the preset says 1)."""
     vtk = pytest.importorskip("vtk")
     c = vtk.vtkColorTransferFunction()
     getattr(c, "SetColorSpaceTo" + space)()
+    c.SetHSVWrap(wrap)
+    if log:
+        c.SetScaleToLog10()
     rows = np.asarray(rgb_points, float).reshape(-1, 4)
     for r in rows:
         c.AddRGBPoint(*r)
@@ -36,8 +40,8 @@ def _vtk_color(space: str, rgb_points, xs):
     # Diverging between two saturated ends: white (Msh's M = 88, L* = 88) halfway: the middle of Cool to Warm
     ("Diverging", [0, 0.23137254902, 0.298039215686, 0.752941176471, 1, 0.705882352941, 0.0156862745098,
                    0.149019607843], 0.5, [0.865395, 0.865410, 0.865396]),
-    # HSV red (h 0) to blue (h 2/3), the short way round through h 5/6: magenta, not RGB's (0.5, 0, 0.5)
-    ("HSV", [0, 1, 0, 0, 1, 0, 0, 1], 0.5, [1.0, 0.0, 1.0]),
+    # HSV red (h 0) to blue (h 2/3) through h 1/3: green, not RGB's (0.5, 0, 0.5) (ParaView: HSVWrap 0)
+    ("HSV", [0, 1, 0, 0, 1, 0, 0, 1], 0.5, [0.0, 1.0, 0.0]),
     # Lab black to white: L* 50, Y = (66/116)^3, through VTK's XYZ matrix and sRGB's curve: 0.4663, not 0.5
     ("Lab", [0, 0, 0, 0, 1, 1, 1, 1], 0.5, [0.466330, 0.466338, 0.466330]),
 ])
@@ -47,7 +51,7 @@ def test_paraview_colour_spaces_are_interpolated_as_vtk_does(tmp_path, space, rg
 
     Before: refused ('interpolates its colours in 'Diverging'; rcq interpolates in RGB'). After: the colours
     are VTK's: the values here derived by hand from vtkMath's formulas (Diverging's white of L* 88 = 0.8654,
-    HSV's magenta, Lab's L* 50 grey 0.4663); RGB interpolation would give (0.468, 0.157, 0.451), (0.5, 0, 0.5)
+    HSV's green, Lab's L* 50 grey 0.4663); RGB interpolation would give (0.468, 0.157, 0.451), (0.5, 0, 0.5)
     and 0.5."""
     tf = _pv(tmp_path, ColorSpace=space, RGBPoints=rgb_points)
     rgb, _ = tf.eval_ref(np.array([x]))
@@ -388,3 +392,35 @@ def test_paraview_time_series_and_multiblock_files(tmp_path):
                                     '<DataSet timestep="0" file="mesh.vtu"/></Collection></VTKFile>', encoding="utf-8")
     with pytest.raises(SceneError, match="holds 'mesh.vtu', not image data"):
         read_scan(str(tmp_path / "m.pvd"))
+
+
+def test_paraview_hsv_wrap_and_log_scale(tmp_path):
+    """ParaView applies a preset without "HSVWrap" with HSVWrap 0 (vtkSMTransferFunctionProxy::ApplyPreset sets
+    it), not VTK's default 1; "HSVWrap": 1 (and the XML's space="Wrapped", ParaView's SaveColorMap) wraps. A
+    preset with "UseLogScale": 1 maps colours and opacities on log10 of the value.
+
+    Before this fix (the colour-space commit): an HSV preset red to blue went through magenta (1, 0, 1) at its
+    middle, where ParaView shows green (0, 1, 0); "UseLogScale" was passed over (a colour ramp 1 to 1000 gave
+    its middle colour at 500, ParaView at 31.6). After: green, magenta with "HSVWrap": 1 or space="Wrapped",
+    the middle at 31.6 (10^1.5) with the opacity 0.5 there; '@' on a log preset is refused."""
+    from rcq.errors import OptionError
+    from rcq.scan import presets
+
+    tf = _pv(tmp_path, ColorSpace="HSV", RGBPoints=[0, 1, 0, 0, 1, 0, 0, 1], HSVWrap=1)
+    rgb, _ = tf.eval_ref(np.array([0.5]))
+    assert np.allclose(rgb[0], [1, 0, 1], atol=2e-3), rgb
+    (tmp_path / "m.xml").write_text('<ColorMaps><ColorMap name="w" space="Wrapped"><Point x="0" o="0" r="1" g="0" '
+                                    'b="0"/><Point x="1" o="1" r="0" g="0" b="1"/></ColorMap></ColorMaps>',
+                                    encoding="utf-8")
+    tf, _ = presets.resolve(presets.load(str(tmp_path / "m.xml")), np.zeros(1))
+    rgb, _ = tf.eval_ref(np.array([0.5]))
+    assert np.allclose(rgb[0], [1, 0, 1], atol=2e-3), rgb
+    tf = _pv(tmp_path, RGBPoints=[1, 0, 0, 0, 1000, 1, 1, 1], Points=[1, 0, 0.5, 0, 1000, 1, 0.5, 0], UseLogScale=1)
+    rgb, a = tf.eval_ref(np.array([10**1.5, 500.0]))
+    assert np.allclose(rgb[0], 0.5, atol=2e-3) and abs(a[0] - 0.5) < 2e-3 and rgb[1, 0] > 0.85, (rgb, a)
+    with pytest.raises(OptionError, match="on a log scale .* which '@' cannot rescale"):
+        presets.load(str(tmp_path / "pv.json") + "@0,1", np.zeros(1))
+    xs = np.geomspace(1, 1000, 2001)
+    ref = _vtk_color("RGB", [1, 0, 0, 0, 1000, 1, 1, 1], xs, log=True)
+    rgb, _ = tf.eval_ref(xs)
+    assert np.abs(rgb - ref).max() <= 1 / 510 + 1e-6

@@ -148,12 +148,14 @@ def _linear_points(points, where: str, what: str, width: int, value, space: str 
     return _curve(np.array(rows, dtype=np.float64).reshape(-1, width + 2), width, space, where, what)
 
 
-def _curve(nodes: np.ndarray, width: int, space: str, where: str, what: str) -> np.ndarray:
+def _curve(nodes: np.ndarray, width: int, space: str, where: str, what: str, hsv_wrap: bool = True,
+           log: bool = False) -> np.ndarray:
     """Nodes (x, values..., midpoint, sharpness) as rcq's rows (x, values...)."""
     nodes = nodes[np.argsort(nodes[:, 0], kind="stable")]
     nodes = np.column_stack([_unique(nodes[:, :width]), nodes[:, width:]])
     try:
-        rows = (vtkcurves.color_rows(nodes, space) if width == 4 else vtkcurves.opacity_rows(nodes))
+        rows = (vtkcurves.color_rows(nodes, space, hsv_wrap=hsv_wrap, log=log) if width == 4 else
+                vtkcurves.opacity_rows(nodes, log=log))
     except OptionError as exc:
         raise OptionError(f"{where}: its {what}: {exc}") from None
     return _unique(rows)
@@ -218,12 +220,19 @@ def from_paraview(obj, where: str) -> dict:
         _check_shape(i, f"{x:g}", mid, sharp, where, f"ParaView preset {name!r}: opacity")
     rgb = rgb.reshape(-1, 4)  # a preset's colour nodes are linear (midpoint 0.5, sharpness 0)
     what = f"ParaView preset {name!r}"
+    # ParaView applies a preset without "HSVWrap" with HSVWrap 0 (vtkSMTransferFunctionProxy::ApplyPreset),
+    # not VTK's default 1; "UseLogScale" maps both curves on log10 of the value
+    wrap, log = bool(p.get("HSVWrap", 0)), bool(p.get("UseLogScale", False))
     color = _curve(np.column_stack([rgb, np.full(len(rgb), 0.5), np.zeros(len(rgb))]), 4, space, where,
-                   f"{what}'s colours")
-    opacity = _curve(op, 2, "RGB", where, f"{what}'s opacity")
-    return {"name": name, "source": f"ParaView colour-map preset {name!r} ({os.path.basename(where)})"
-            + (f", its {space} colour space sampled as VTK interpolates it" if space != "RGB" else ""),
-            "units": "data", "tf": {"type": "color_opacity", "color": color.tolist(), "opacity": opacity.tolist()}}
+                   f"{what}'s colours", hsv_wrap=wrap, log=log)
+    opacity = _curve(op, 2, "RGB", where, f"{what}'s opacity", log=log)
+    out = {"name": name, "source": f"ParaView colour-map preset {name!r} ({os.path.basename(where)})"
+           + (f", its {space} colour space sampled as VTK interpolates it" if space != "RGB" else "")
+           + (", on a log scale (UseLogScale)" if log else ""),
+           "units": "data", "tf": {"type": "color_opacity", "color": color.tolist(), "opacity": opacity.tolist()}}
+    if log:
+        out["log_scale"] = True
+    return out
 
 
 def _pick(found: list, name: str | None, where: str, what: str):
@@ -276,6 +285,8 @@ def read_xml(path: str, name: str | None = None) -> dict:
         e = _pick(maps, name, path, "ParaView ColorMap")
         cmap = e.get("name", "")
         space = e.get("space", "RGB")
+        wrap = space == "Wrapped"  # ParaView's SaveColorMap: HSV with HSVWrap on is written "Wrapped"
+        space = "HSV" if wrap else space
         try:
             rows = np.array([[float(p.get(k, "nan")) for k in ("x", "r", "g", "b", "o")] for p in e.iter("Point")])
         except ValueError:
@@ -289,7 +300,7 @@ def read_xml(path: str, name: str | None = None) -> dict:
         rows = _unique(rows)
         lin = np.column_stack([np.full(len(rows), 0.5), np.zeros(len(rows))])  # linear nodes
         what = f"ParaView ColorMap {cmap!r}"
-        color = _curve(np.column_stack([rows[:, :4], lin]), 4, space, path, f"{what}'s colours")
+        color = _curve(np.column_stack([rows[:, :4], lin]), 4, space, path, f"{what}'s colours", hsv_wrap=wrap)
         opacity = rows[:, [0, 4]]
         return {"name": cmap or os.path.basename(path), "units": "data",
                 "source": f"ParaView XML colour map {cmap!r} ({os.path.basename(path)})"

@@ -43,7 +43,7 @@ from rcq.optics import transfer
 SHADING_KEYS = ("shading", "ambient", "diffuse", "specular", "shininess")
 #: the keys of a preset file (``comment``: a note, JSON having no comments)
 PRESET_KEYS = ("name", "description", "source", "comment", "units", "tf", "shading", "opacity_unit_distance",
-               "opacity_unit_voxels")
+               "opacity_unit_voxels", "log_scale")
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,8 @@ class Preset:
     opacity_unit_distance: float = 0.0
     #: or a number of voxels (the scan's smallest spacing times it; 0 or 1: per voxel)
     opacity_unit_voxels: float = 0.0
+    #: the TF was sampled on a log10 scale of the value (ParaView's UseLogScale): '@' rescaling refused
+    log_scale: bool = False
 
     def unit_distance(self, spacing) -> float:
         """raycast's ``opacity_unit_distance`` for a scan of ``spacing`` (mm): 0 keeps the voxel length."""
@@ -104,7 +106,8 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
         raise OptionError(f"{where}: give 'opacity_unit_distance' (mm) or 'opacity_unit_voxels', not both")
     preset = Preset(name=obj.get("name", where), tf=obj["tf"], units=units, shading=dict(shading),
                     description=obj.get("description", ""), source=obj.get("source", ""),
-                    opacity_unit_distance=float(unit), opacity_unit_voxels=float(voxels))
+                    opacity_unit_distance=float(unit), opacity_unit_voxels=float(voxels),
+                    log_scale=bool(obj.get("log_scale", False)))
     if units == "data":
         transfer.from_json(preset.tf)  # validate now, with the file's name in the error
     elif preset.tf.get("type") not in ("linear", "color_opacity", "colormap"):
@@ -123,6 +126,9 @@ def rescaled(preset: Preset, lo: float, hi: float, where: str) -> Preset:
     if preset.units != "data":
         raise OptionError(f"{where}: a preset in percentile units follows each scan already; '@' rescales a "
                           "preset in data units")
+    if preset.log_scale:
+        raise OptionError(f"{where}: its TF is on a log scale (ParaView's UseLogScale), which '@' cannot rescale "
+                          "linearly: rescale it in ParaView (Rescale to data range) and export it again")
     if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
         raise OptionError(f"{where}: the range to rescale to must be finite lo < hi (got {lo:g}, {hi:g}); a "
                           "constant scan has no range to rescale to")

@@ -274,19 +274,32 @@ def _beside(x: float, x1: float, x2: float, side: int) -> float:
     return float(x + side * step)
 
 
-def _sampled(nodes: np.ndarray, width: int, segment, straight, tol: float, steps: bool = True) -> np.ndarray:
-    """Rows (x, values...) joining ``nodes`` (x, values..., midpoint, sharpness) as VTK draws them."""
+def _check_log(nodes: np.ndarray, log: bool) -> bool:
+    """Whether to follow a log scale: VTK's colour function does only where its first value is above 0."""
+    return bool(log) and len(nodes) > 1 and nodes[0, 0] > 0
+
+
+def _sampled(nodes: np.ndarray, width: int, segment, straight, tol: float, steps: bool = True,
+             log: bool = False) -> np.ndarray:
+    """Rows (x, values...) joining ``nodes`` (x, values..., midpoint, sharpness) as VTK draws them; ``log``:
+    a segment's fraction s is that of log10(x) (VTK's log scale: ParaView's UseLogScale)."""
     rows = [nodes[0, :width]]
     for i in range(len(nodes) - 1):
         x1, x2 = nodes[i, 0], nodes[i + 1, 0]
         y1, y2 = nodes[i, 1:width], nodes[i + 1, 1:width]
         mid, sharp = float(nodes[i, width]), float(nodes[i, width + 1])
-        if sharp <= 0.99 and straight(sharp, y1, y2):  # a line in RGB (or opacity): exact, with its midpoint's knee
-            if mid != 0.5:
+
+        def xat(s, x1=x1, x2=x2):
+            if log:
+                return 10.0 ** (np.log10(x1) + np.asarray(s) * (np.log10(x2) - np.log10(x1)))
+            return x1 + np.asarray(s) * (x2 - x1)
+
+        if sharp <= 0.99 and straight(sharp, y1, y2) and (not log or np.array_equal(y1, y2)):
+            if mid != 0.5:  # a line in RGB (or opacity): exact, with its midpoint's knee
                 rows.append(np.concatenate([[x1 + mid * (x2 - x1)], 0.5 * (y1 + y2)]))
         elif steps and sharp > 0.99:
             m = min(max(mid, 0.00001), 0.99999)
-            xm = x1 + m * (x2 - x1)  # a step at the midpoint: as steep as float32 allows
+            xm = float(xat(m))  # a step at the midpoint: as steep as float32 allows
             below = _beside(xm, x1, x2, -1)
             if x1 < below < xm:
                 rows.append(np.concatenate([[below], y1]))
@@ -296,10 +309,11 @@ def _sampled(nodes: np.ndarray, width: int, segment, straight, tol: float, steps
         else:
             s = _grid(mid, sharp, steps)
             ys = segment(s, y1, y2, mid, sharp)
-            # VTK's x for a fraction s is x1 + s (x2 - x1); its exact ends are the nodes
-            xs = x1 + s * (x2 - x1)
+            # VTK's x for a fraction s is x1 + s (x2 - x1) (on a log scale, in log10 x); its ends the nodes
+            xs = xat(s)
+            xs[0], xs[-1] = x1, x2
             ys[0], ys[-1] = segment(np.array([0.0, 1.0]), y1, y2, mid, sharp)
-            idx = _thin(s, ys, tol)
+            idx = _thin(xs, ys, tol)
             # VTK's curve need not start or end at its nodes' values (Diverging gives a nearly grey end the hue
             # of the other): it jumps there, at the node, and so does rcq's, within one float32 step
             up, down = _beside(x1, x1, x2, 1), _beside(x2, x1, x2, -1)
@@ -312,10 +326,13 @@ def _sampled(nodes: np.ndarray, width: int, segment, straight, tol: float, steps
     return np.array(rows)
 
 
-def color_rows(nodes, space: str = "RGB", hsv_wrap: bool = True, tol: float = TOLERANCE) -> np.ndarray:
+def color_rows(nodes, space: str = "RGB", hsv_wrap: bool = True, tol: float = TOLERANCE,
+               log: bool = False) -> np.ndarray:
     """``vtkColorTransferFunction`` nodes (rows x, r, g, b, midpoint, sharpness; x increasing) as rcq's
-    colour rows (x, r, g, b), piecewise linear within ``tol`` of VTK's curve."""
+    colour rows (x, r, g, b), piecewise linear within ``tol`` of VTK's curve; ``log``: VTK's log10 scale
+    (followed where the first value is above 0, as VTK does)."""
     nodes = np.asarray(nodes, dtype=np.float64).reshape(-1, 6)
+    log = _check_log(nodes, log)
     if space not in SPACES:
         hint = (" (ParaView's Lab/CIEDE2000 walks L*a*b* by its colour difference; Lab is close: set the Color "
                 "Space to Lab in ParaView's Color Map Editor and export again, or write \"ColorSpace\": \"Lab\")"
@@ -325,7 +342,7 @@ def color_rows(nodes, space: str = "RGB", hsv_wrap: bool = True, tol: float = TO
         rows = [nodes[0, :4]]
         for i in range(1, len(nodes)):
             if nodes[i - 1, 5] > 0.99:  # a sharpness above 0.99 overrides it: a step at the midpoint
-                rows.extend(_sampled(nodes[i - 1:i + 1], 4, None, None, tol)[1:])
+                rows.extend(_sampled(nodes[i - 1:i + 1], 4, None, None, tol, log=log)[1:])
                 continue
             above = _beside(nodes[i - 1, 0], nodes[i - 1, 0], nodes[i, 0], 1)
             if above < nodes[i, 0]:
@@ -336,15 +353,19 @@ def color_rows(nodes, space: str = "RGB", hsv_wrap: bool = True, tol: float = TO
     def segment(s, y1, y2, mid, sharp):
         return color_segment(s, y1, y2, mid, sharp, space, hsv_wrap)
 
-    return _sampled(nodes, 4, segment, lambda sharp, y1, y2: _linear_in_rgb(space, sharp, y1, y2), tol)
+    return _sampled(nodes, 4, segment, lambda sharp, y1, y2: _linear_in_rgb(space, sharp, y1, y2), tol, log=log)
 
 
-def opacity_rows(nodes, tol: float = TOLERANCE) -> np.ndarray:
-    """``vtkPiecewiseFunction`` nodes (rows x, y, midpoint, sharpness) as rcq's opacity rows (x, y)."""
+def opacity_rows(nodes, tol: float = TOLERANCE, log: bool = False) -> np.ndarray:
+    """``vtkPiecewiseFunction`` nodes (rows x, y, midpoint, sharpness) as rcq's opacity rows (x, y); ``log``:
+    its log10 scale (VTK's UseLogScale), which needs every value above 0."""
     nodes = np.asarray(nodes, dtype=np.float64).reshape(-1, 4)
+    if log and len(nodes) > 1 and not nodes[0, 0] > 0:
+        raise OptionError(f"a log scale needs values above 0 (the first is {nodes[0, 0]:g}); VTK's opacity "
+                          "function takes the log of each value")
 
     def segment(s, y1, y2, mid, sharp):
         return opacity_segment(s, float(y1[0]), float(y2[0]), mid, sharp)[:, None]
 
     return _sampled(nodes, 2, segment, lambda sharp, y1, y2: sharp < 0.01 or np.array_equal(y1, y2), tol,
-                    steps=False)
+                    steps=False, log=bool(log) and len(nodes) > 1)
