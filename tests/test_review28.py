@@ -424,3 +424,25 @@ def test_paraview_hsv_wrap_and_log_scale(tmp_path):
     ref = _vtk_color("RGB", [1, 0, 0, 0, 1000, 1, 1, 1], xs, log=True)
     rgb, _ = tf.eval_ref(xs)
     assert np.abs(rgb - ref).max() <= 1 / 510 + 1e-6
+
+
+def test_paraview_xml_points_out_of_order(tmp_path):
+    """A ParaView XML colour map whose Points are not in order of x (hand-edited; ParaView sorts them when it
+    reads one: ConvertLegacyColorMapXMLToJSON). Before: the points were nudged in file order (x 1, 0.5, 0
+    became 1, 1+, 1++: the map collapsed onto x = 1, the colour at 0.25 that of x = 1, white); after: sorted,
+    the colour at 0.25 is (0.25, 0.25, 0.25) as ParaView's. A Point missing its 'o' among others: named."""
+    from rcq.errors import OptionError
+    from rcq.scan import presets
+
+    def write(points):
+        body = "".join(f'<Point x="{x}"{o} r="{x}" g="{x}" b="{x}"/>' for x, o in points)
+        (tmp_path / "m.xml").write_text(f'<ColorMaps><ColorMap name="g" space="RGB">{body}</ColorMap></ColorMaps>',
+                                        encoding="utf-8")
+
+    write([(1, ' o="1"'), (0.5, ' o="0.4"'), (0, ' o="0"')])
+    tf, _ = presets.resolve(presets.load(str(tmp_path / "m.xml")), np.zeros(1))
+    rgb, _ = tf.eval_ref(np.array([0.25]))
+    assert np.allclose(rgb[0], 0.25), rgb
+    write([(0, ' o="0"'), (0.5, ""), (1, ' o="1"')])
+    with pytest.raises(OptionError, match=r"Point 2 \(x = 0.5\) has no 'o' opacity while others have"):
+        presets.load(str(tmp_path / "m.xml"))

@@ -297,7 +297,11 @@ def read_xml(path: str, name: str | None = None) -> dict:
         if np.isnan(rows[:, 4]).all():
             raise OptionError(f"{path}: ParaView ColorMap {cmap!r} has colours only (no 'o' opacity on its Points); a "
                               "volume needs an opacity curve: export it with its opacities")
-        rows = _unique(rows)
+        if np.isnan(rows[:, 4]).any():
+            k = int(np.flatnonzero(np.isnan(rows[:, 4]))[0])
+            raise OptionError(f"{path}: ParaView ColorMap {cmap!r}: its Point {k + 1} (x = {rows[k, 0]:g}) has no 'o' "
+                              "opacity while others have: give every Point its o")
+        rows = _unique(rows[np.argsort(rows[:, 0], kind="stable")])  # sorted by x first, as ParaView sorts them
         lin = np.column_stack([np.full(len(rows), 0.5), np.zeros(len(rows))])  # linear nodes
         what = f"ParaView ColorMap {cmap!r}"
         color = _curve(np.column_stack([rows[:, :4], lin]), 4, space, path, f"{what}'s colours", hsv_wrap=wrap)
