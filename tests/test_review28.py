@@ -446,3 +446,22 @@ def test_paraview_xml_points_out_of_order(tmp_path):
     write([(0, ' o="0"'), (0.5, ""), (1, ' o="1"')])
     with pytest.raises(OptionError, match=r"Point 2 \(x = 0.5\) has no 'o' opacity while others have"):
         presets.load(str(tmp_path / "m.xml"))
+
+
+def test_normalised_preset_warning_names_the_rescale(tmp_path):
+    """A ParaView preset in 0..1 on a CT of -1000..1200 without '@data': the warning rcq gives ('no voxel lies
+    between the TF's first and last points; the TF may be written for other units') now ends with the way to
+    stretch it, ``--preset 'pv.json@data'``; with the suffix there is no such warning (before: the warning
+    alone, no hint of the option)."""
+    from rcq.scan.render import prepare
+
+    _ct(tmp_path)
+    obj = {"Name": "c2w", "ColorSpace": "Diverging", "RGBPoints": COOL_TO_WARM, "Points": OPACITY}
+    (tmp_path / "pv.json").write_text(json.dumps([obj]), encoding="utf-8")
+    said = []
+    path = str(tmp_path / "pv.json")
+    prepare(str(tmp_path / "ct.nii.gz"), preset=path, warn=said.append)
+    assert any("written for other units" in w and f"--preset '{path}@data'" in w for w in said), said
+    said.clear()
+    prepare(str(tmp_path / "ct.nii.gz"), preset=path + "@data", warn=said.append)
+    assert not any("other units" in w for w in said), said

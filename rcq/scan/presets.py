@@ -120,6 +120,11 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
 _RESCALE = re.compile(r"^(?P<name>.+)@(?P<to>data|[^@,]+,[^@,]+)$")
 
 
+def is_rescaled(name_or_path: str) -> bool:
+    """Whether a --preset value carries an '@data' or '@LO,HI' suffix (and is not a file of that name)."""
+    return bool(_RESCALE.match(name_or_path)) and not os.path.exists(name_or_path)
+
+
 def rescaled(preset: Preset, lo: float, hi: float, where: str) -> Preset:
     """``preset`` with each curve's values mapped linearly from its own first-to-last range onto [lo, hi], as
     ParaView rescales a colour map and its opacity function (each over its own control points' range)."""
@@ -168,7 +173,7 @@ def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
     ``@data`` rescales it to the data's range (its smallest to its largest value), ``@LO,HI`` to [LO, HI]
     (:func:`rescaled`). A name with an ``@`` of another form, or one that is a file, is taken as it is."""
     m = _RESCALE.match(name_or_path)
-    if m and not os.path.exists(name_or_path):
+    if is_rescaled(name_or_path):
         base = load(m.group("name"), data)
         if m.group("to") == "data":
             if data is None:

@@ -72,6 +72,9 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
                              background=tuple(background), shading=dict(p.shading, **unit),
                              light=1.0 if p.shading.get("shading", "none") != "none" else 0.0)
     found = tf_warnings(scan.data, tf)
+    if p.units == "data" and not presets.is_rescaled(preset):  # ParaView's presets are often normalised (0 to 1)
+        found = [w + f"; to stretch the preset over the scan's range, as ParaView's Rescale to data range does: "
+                 f"--preset '{preset}@data'" if "written for other units" in w else w for w in found]
     for w in found:
         warn(f"preset {p.name}: {w}")
     return Prepared(scan, tf, settings, info, found)
