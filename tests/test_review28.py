@@ -420,6 +420,10 @@ def test_paraview_hsv_wrap_and_log_scale(tmp_path):
     assert np.allclose(rgb[0], 0.5, atol=2e-3) and abs(a[0] - 0.5) < 2e-3 and rgb[1, 0] > 0.85, (rgb, a)
     with pytest.raises(OptionError, match="on a log scale .* which '@' cannot rescale"):
         presets.load(str(tmp_path / "pv.json") + "@0,1", np.zeros(1))
+    try:
+        import vtk  # noqa: F401
+    except ModuleNotFoundError:
+        return  # the checks above hold without VTK; with it, against its own log-scale colour function:
     xs = np.geomspace(1, 1000, 2001)
     ref = _vtk_color("RGB", [1, 0, 0, 0, 1000, 1, 1, 1], xs, log=True)
     rgb, _ = tf.eval_ref(xs)
