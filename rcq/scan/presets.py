@@ -7,6 +7,10 @@ A preset is a JSON object::
      "tf": {<a transfer function's JSON form, rcq.optics.transfer>},
      "shading": {"shading": "phong", "ambient": 0.1, ...}}   (optional)
 
+(and ``"log_scale": true`` where the TF was sampled on a log10 scale of the value, ParaView's UseLogScale:
+such a preset takes no ``@`` rescaling). ``--preset NAME@data`` rescales a preset in data units to the scan's
+range, ``NAME@LO,HI`` to [LO, HI] (:func:`rescaled`, ParaView's Rescale to data / custom range).
+
 ``units: "data"``: the TF's values are data values (Hounsfield units for CT).
 ``units: "percentile"``: they are percentiles (0 to 100) of the scan's voxels
 *above its minimum* (so that the background of a masked MR, or the padding
