@@ -469,3 +469,34 @@ def test_normalised_preset_warning_names_the_rescale(tmp_path):
     said.clear()
     prepare(str(tmp_path / "ct.nii.gz"), preset=path + "@data", warn=said.append)
     assert not any("other units" in w for w in said), said
+
+
+def test_paraview_preset_opacity_per_paraviews_unit_distance(tmp_path):
+    """ParaView shows a volume with its opacities per the representation's Scalar Opacity Unit Distance, whose
+    default for the data is the bounds' diagonal over the cube root of the number of cells (ParaView's
+    vtkSMBoundsDomain, mode approximate_cell_length): on a 16^3 CT of 0.5 mm, sqrt(3) * 15 * 0.5 / 15 = 0.866 mm.
+
+    Before: a ParaView preset's opacities were per rcq's voxel length (0.5 mm: every opacity as if 1.73 times
+    as thick as in ParaView, an opacity 0.2 per sample became 1 - 0.8^1.73 = 0.32); after: per 0.866 mm, in the
+    scene rcq writes too; on an anisotropic 30x20x10 scan of (0.5, 0.6, 2) mm: 25.77 / 4959^(1/3) = 1.5113 mm."""
+    import re
+    import subprocess
+    import sys
+
+    from rcq.scan import presets
+    from rcq.scan.render import prepare
+
+    _ct(tmp_path)
+    (tmp_path / "pv.json").write_text(json.dumps([{"Name": "p", "RGBPoints": COOL_TO_WARM, "Points": OPACITY}]),
+                                      encoding="utf-8")
+    prep = prepare(str(tmp_path / "ct.nii.gz"), preset=str(tmp_path / "pv.json") + "@data", warn=lambda w: None)
+    assert abs(prep.settings.shading["opacity_unit_distance"] - np.sqrt(3) * 0.5) < 1e-12
+    p = presets.load(str(tmp_path / "pv.json"))
+    diameter = np.sqrt((29 * 0.5) ** 2 + (19 * 0.6) ** 2 + (9 * 2.0) ** 2)
+    assert abs(p.unit_distance((0.5, 0.6, 2.0), (10, 20, 30)) - diameter / 4959 ** (1 / 3)) < 1e-12
+    assert abs(diameter / 4959 ** (1 / 3) - 1.5113) < 1e-4
+    r = subprocess.run([sys.executable, "-m", "rcq", "scene", "ct.nii.gz", "--preset", "pv.json@data", "-o",
+                        "out/ct.xml"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    m = re.search(r'name="opacity_unit_distance" value="([^"]+)"', (tmp_path / "out" / "ct.xml").read_text())
+    assert m and abs(float(m.group(1)) - np.sqrt(3) * 0.5) < 1e-6, m

@@ -14,8 +14,10 @@
   ``shade``, ``lighting`` and ``scalarOpacityUnitDistance`` (default 1), in voxels as above.
 * **ParaView's colour-map presets** (``.json``, *Choose Preset > Export*): a list of presets (or one),
   each with ``RGBPoints`` (``x r g b ...``), ``Points`` (opacity ``x a midpoint sharpness ...``) and
-  ``ColorSpace``. ParaView rescales a preset to the data's range when it applies one; rcq takes the values
-  as they are (data units), and warns where they miss the data.
+  ``ColorSpace``, ``HSVWrap``, ``UseLogScale``. ParaView rescales a preset to the data's range when it applies
+  one; rcq takes the values as they are (data units; ``--preset FILE@data`` rescales), and warns where they
+  miss the data. Its opacities are per ParaView's default scalar opacity unit distance for the scan (the
+  bounds' diagonal over the cube root of the cell count: about 1.7 voxels on a cube), as ParaView shows it.
 
 * **Slicer's XML** (its ``presets.xml``, a ``.mrml`` scene): the ``VolumeProperty`` elements, whose
   ``scalarOpacity``, ``gradientOpacity`` and ``colorTransfer`` attributes are the ``.vp`` lines; and
@@ -232,6 +234,7 @@ def from_paraview(obj, where: str) -> dict:
            "units": "data", "tf": {"type": "color_opacity", "color": color.tolist(), "opacity": opacity.tolist()}}
     if log:
         out["log_scale"] = True
+    out["opacity_unit_paraview"] = True  # ParaView's default ScalarOpacityUnitDistance for the scan
     return out
 
 
@@ -309,7 +312,8 @@ def read_xml(path: str, name: str | None = None) -> dict:
         return {"name": cmap or os.path.basename(path), "units": "data",
                 "source": f"ParaView XML colour map {cmap!r} ({os.path.basename(path)})"
                 + (f", its {space} colour space sampled as VTK interpolates it" if space != "RGB" else ""),
-                "tf": {"type": "color_opacity", "color": color.tolist(), "opacity": opacity.tolist()}}
+                "tf": {"type": "color_opacity", "color": color.tolist(), "opacity": opacity.tolist()},
+                "opacity_unit_paraview": True}
     raise OptionError(f"{path}: holds neither a 3D Slicer VolumeProperty nor a ParaView ColorMap")
 
 

@@ -7,9 +7,11 @@ A preset is a JSON object::
      "tf": {<a transfer function's JSON form, rcq.optics.transfer>},
      "shading": {"shading": "phong", "ambient": 0.1, ...}}   (optional)
 
-(and ``"log_scale": true`` where the TF was sampled on a log10 scale of the value, ParaView's UseLogScale:
-such a preset takes no ``@`` rescaling). ``--preset NAME@data`` rescales a preset in data units to the scan's
-range, ``NAME@LO,HI`` to [LO, HI] (:func:`rescaled`, ParaView's Rescale to data / custom range).
+(and ``"opacity_unit_paraview": true``: the opacities per ParaView's default unit distance for the scan, its
+bounds' diagonal over the cube root of its cell count; ``"log_scale": true`` where the TF was sampled on a
+log10 scale of the value, ParaView's UseLogScale: such a preset takes no ``@`` rescaling). ``--preset
+NAME@data`` rescales a preset in data units to the scan's range, ``NAME@LO,HI`` to [LO, HI]
+(:func:`rescaled`, ParaView's Rescale to data / custom range).
 
 ``units: "data"``: the TF's values are data values (Hounsfield units for CT).
 ``units: "percentile"``: they are percentiles (0 to 100) of the scan's voxels
@@ -47,7 +49,7 @@ from rcq.optics import transfer
 SHADING_KEYS = ("shading", "ambient", "diffuse", "specular", "shininess")
 #: the keys of a preset file (``comment``: a note, JSON having no comments)
 PRESET_KEYS = ("name", "description", "source", "comment", "units", "tf", "shading", "opacity_unit_distance",
-               "opacity_unit_voxels", "log_scale")
+               "opacity_unit_voxels", "opacity_unit_paraview", "log_scale")
 
 
 @dataclass(frozen=True)
@@ -62,11 +64,22 @@ class Preset:
     opacity_unit_distance: float = 0.0
     #: or a number of voxels (the scan's smallest spacing times it; 0 or 1: per voxel)
     opacity_unit_voxels: float = 0.0
+    #: or ParaView's default for the scan (its ScalarOpacityUnitDistance: the bounds' diagonal over the cube
+    #: root of the number of cells, vtkSMBoundsDomain's approximate_cell_length): a ParaView preset's own
+    opacity_unit_paraview: bool = False
     #: the TF was sampled on a log10 scale of the value (ParaView's UseLogScale): '@' rescaling refused
     log_scale: bool = False
 
-    def unit_distance(self, spacing) -> float:
-        """raycast's ``opacity_unit_distance`` for a scan of ``spacing`` (mm): 0 keeps the voxel length."""
+    def unit_distance(self, spacing, shape=None) -> float:
+        """raycast's ``opacity_unit_distance`` for a scan of ``spacing`` (mm, x y z) and ``shape`` (its data's,
+        Z Y X; needed by ``opacity_unit_paraview``): 0 keeps the voxel length."""
+        if self.opacity_unit_paraview:
+            if shape is None:
+                raise OptionError(f"preset {self.name}: ParaView's opacity unit distance needs the scan's shape")
+            points = np.asarray(shape[::-1], dtype=np.float64)  # the voxels as ParaView's image points
+            diameter = float(np.linalg.norm((points - 1) * np.asarray(spacing, dtype=np.float64)))
+            cells = float(np.prod(np.maximum(points - 1, 1)))
+            return diameter / np.cbrt(cells) if diameter > 0 else 0.0
         if self.opacity_unit_voxels and self.opacity_unit_voxels != 1.0:
             return float(self.opacity_unit_voxels * np.min(spacing))
         return self.opacity_unit_distance
@@ -106,12 +119,16 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
     if isinstance(voxels, bool) or not isinstance(voxels, (int, float)) or not (voxels == 0 or 1e-6 <= voxels <= 1e6):
         raise OptionError(f"{where}: 'opacity_unit_voxels' must be 0 or a number of voxels in [1e-06, 1e+06] "
                           f"(got {voxels!r})")
-    if unit and voxels:
-        raise OptionError(f"{where}: give 'opacity_unit_distance' (mm) or 'opacity_unit_voxels', not both")
+    paraview = obj.get("opacity_unit_paraview", False)
+    if not isinstance(paraview, bool):
+        raise OptionError(f"{where}: 'opacity_unit_paraview' must be true or false (got {paraview!r})")
+    if sum(map(bool, (unit, voxels, paraview))) > 1:
+        raise OptionError(f"{where}: give one of 'opacity_unit_distance' (mm), 'opacity_unit_voxels' and "
+                          "'opacity_unit_paraview'")
     preset = Preset(name=obj.get("name", where), tf=obj["tf"], units=units, shading=dict(shading),
                     description=obj.get("description", ""), source=obj.get("source", ""),
                     opacity_unit_distance=float(unit), opacity_unit_voxels=float(voxels),
-                    log_scale=bool(obj.get("log_scale", False)))
+                    opacity_unit_paraview=paraview, log_scale=bool(obj.get("log_scale", False)))
     if units == "data":
         transfer.from_json(preset.tf)  # validate now, with the file's name in the error
     elif preset.tf.get("type") not in ("linear", "color_opacity", "colormap"):

@@ -66,7 +66,7 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
     background = tuple(float(b) for b in np.broadcast_to(np.asarray(background, dtype=np.float64).ravel(), (3,)))
     if not all(math.isfinite(b) and b >= 0 for b in background):  # Mitsuba drops NaN samples: black, silently
         raise OptionError(f"'background' must be finite radiances >= 0 (got {list(background)})")
-    u = p.unit_distance(scan.spacing)  # mm; 0: per voxel length
+    u = p.unit_distance(scan.spacing, scan.data.shape)  # mm; 0: per voxel length
     unit = {"opacity_unit_distance": u} if u else {}
     settings = SceneSettings(azimuth=az, elevation=el, res=res, spp=spp, samples_per_voxel=samples_per_voxel,
                              background=tuple(background), shading=dict(p.shading, **unit),
