@@ -500,3 +500,33 @@ def test_paraview_preset_opacity_per_paraviews_unit_distance(tmp_path):
     assert r.returncode == 0, r.stderr
     m = re.search(r'name="opacity_unit_distance" value="([^"]+)"', (tmp_path / "out" / "ct.xml").read_text())
     assert m and abs(float(m.group(1)) - np.sqrt(3) * 0.5) < 1e-6, m
+
+
+def test_vti_array_by_name(tmp_path):
+    """A ParaView user's .vti holds several arrays (a simulation's density and temperature; a CT and its
+    segmentation) and the one to render is not the active scalars: ``rcq render ct.vti#temperature``.
+
+    Before: ``scan 'ct.vti#temperature' does not exist`` (the only way: make it the active scalars in ParaView,
+    or save it alone). After: that array's values (here 10x density + 1, float32), of the point or the cell data;
+    a name it lacks is refused listing the names it has; ``rcq render`` takes the form too."""
+    import subprocess
+    import sys
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+    from tests.test_review21 import ASCII_VTI, VALUES
+
+    temp = " ".join(str(10 * v + 1) for v in VALUES.ravel())
+    text = ASCII_VTI.replace("    </PointData>", f'      <DataArray type="Float32" Name="temperature" '
+                             f'format="ascii">{temp}</DataArray>\n    </PointData>')
+    assert text != ASCII_VTI
+    (tmp_path / "ct.vti").write_text(text, encoding="utf-8")
+    assert np.array_equal(read_scan(str(tmp_path / "ct.vti")).data, VALUES)  # the active scalars, as before
+    scan = read_scan(str(tmp_path / "ct.vti") + "#temperature")
+    assert scan.data.dtype == np.float32 and np.array_equal(scan.data, 10 * VALUES + 1)
+    with pytest.raises(SceneError, match="no point or cell data array named 'pressure'; it holds 'density', "
+                                         "'temperature'"):
+        read_scan(str(tmp_path / "ct.vti") + "#pressure")
+    r = subprocess.run([sys.executable, "-m", "rcq", "render", "ct.vti#temperature", "-o", "x.png", "--res", "16"],
+                       cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 0 and (tmp_path / "x.png").is_file(), r.stderr

@@ -903,9 +903,18 @@ def _check_data_file(path: str) -> None:
                          f"{data!r}): put it beside the header or correct the header's file name")
 
 
+def _vtk_array(path: str) -> tuple[str, str | None]:
+    """``FILE.vti#NAME`` (or ``.pvti``; not a file of that name) as ``(FILE.vti, NAME)``; else ``(path, None)``."""
+    head, sep, name = path.rpartition("#")
+    if sep and name and head.lower().endswith((".vti", ".pvti")) and not os.path.exists(path):
+        return head, name
+    return path, None
+
+
 def is_scan(path: str) -> bool:
     """Whether ``path`` looks like a scan rather than a Mitsuba scene (``.xml``): a folder, a scan's extension,
     or a DICOM file by its content (PACS exports and CDs name slices ``IM0001``, ``I1000000``: no extension)."""
+    path = _vtk_array(path)[0]
     low = path.lower()
     return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS) or _dicom_by_content(path)
 
@@ -931,6 +940,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         volume: which volume (0 to N-1) of a 4D NIfTI, NRRD or MetaImage
             file (a time series) to read; required where it holds several.
     """
+    path, array = _vtk_array(path)  # FILE.vti#NAME: one array of several
     if not os.path.exists(path):
         raise SceneError(f"scan {path!r} does not exist")
     low = path.lower()
@@ -964,7 +974,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
     elif low.endswith((".vti", ".pvti")):  # .pvti: ParaView's parallel image, its pieces' .vti files
         from rcq.io.vtkfile import read_vti
 
-        data, spc, origin, direction = read_vti(path)
+        data, spc, origin, direction = read_vti(path, array)
         scan = Scan(data=data, spacing=spc, origin=LPS_TO_RAS @ origin, direction=LPS_TO_RAS @ direction,
                     source=path, format="vti")
     elif low.endswith(SITK_EXTENSIONS + (".vtk",)):

@@ -121,17 +121,19 @@ def _split(path: str) -> tuple[bytes, bytes | None]:
         b"</AppendedData></VTKFile>", blob[m.end():]
 
 
-def read_vti(path: str):
-    """A ``.vti`` as ``(data (Z, Y, X), spacing, origin, direction)``, the geometry in VTK's (LPS) frame."""
+def read_vti(path: str, array: str | None = None):
+    """A ``.vti`` (or ``.pvti``) as ``(data (Z, Y, X), spacing, origin, direction)``, the geometry in VTK's
+    (LPS) frame; ``array``: the point or cell data array of that name (``FILE.vti#NAME``), else the active
+    scalars."""
     try:
-        return _read_vti(path)
+        return _read_vti(path, array=array)
     except SceneError:  # (a ValueError too) a refusal that already says what is wrong
         raise
     except ValueError as exc:  # an attribute that is not the number it should be (Origin, offset, ...)
         raise SceneError(f"scan {path!r}: its VTK XML could not be read ({exc}): the file is damaged") from None
 
 
-def _read_vti(path: str, piece_of: str | None = None):
+def _read_vti(path: str, piece_of: str | None = None, array: str | None = None):
     """read_vti's work; ``piece_of`` (a .pvti's path): return the piece as a dict with its extent instead."""
     head, appended = _split(path)
     try:
@@ -140,7 +142,7 @@ def _read_vti(path: str, piece_of: str | None = None):
         raise SceneError(f"scan {path!r} is not VTK XML image data (its XML does not parse: {exc})") from None
     kind = root.get("type")
     if root.tag == "VTKFile" and kind == "PImageData" and piece_of is None:
-        return _read_pvti(path, root)
+        return _read_pvti(path, root, array)
     if root.tag != "VTKFile" or kind != "ImageData":
         what = f"VTK XML of type {kind!r}" if root.tag == "VTKFile" else f"XML whose root is <{root.tag}>"
         raise SceneError(f"scan {path!r} is {what}, not image data (type 'ImageData'): rcq renders a regular "
@@ -170,8 +172,16 @@ def _read_vti(path: str, piece_of: str | None = None):
     direction = direction * np.where(spacing < 0, -1.0, 1.0)
     spacing = np.abs(spacing)
     # the active scalars of the point data, else of the cell data; else the first array of either
-    array, cells = None, False
-    for tag in ("PointData", "CellData"):
+    wanted, array, cells = array, None, False
+    if wanted is not None:  # FILE.vti#NAME: that array, of the point or the cell data
+        found = [(tag, a) for tag in ("PointData", "CellData") for g in piece.findall(tag)
+                 for a in g.findall("DataArray")]
+        hit = [(tag, a) for tag, a in found if a.get("Name") == wanted]
+        if not hit:
+            names = ", ".join(repr(a.get("Name", "")) for _, a in found) or "none"
+            raise SceneError(f"scan {path!r} has no point or cell data array named {wanted!r}; it holds {names}")
+        array, cells = hit[0][1], hit[0][0] == "CellData"
+    for tag in ("PointData", "CellData") if array is None else ():
         group = piece.find(tag)
         arrays = group.findall("DataArray") if group is not None else []
         # ParaView's masks (Resample To Image's vtkValidPointMask, ghost levels) are not the data
@@ -184,7 +194,7 @@ def _read_vti(path: str, piece_of: str | None = None):
                 if len(arrays) > 1:
                     warnings.warn(f"scan {path!r}: its {tag} names no active scalars; read its first array, "
                                   f"{array.get('Name', '')!r}, of {', '.join(repr(a.get('Name', '')) for a in arrays)} "
-                                  "(to render another, make it the active scalars, or save it alone)", stacklevel=3)
+                                  f"(to render another: {path}#NAME)", stacklevel=3)
             cells = tag == "CellData"
             break
     if array is None:
@@ -241,7 +251,7 @@ def _read_vti(path: str, piece_of: str | None = None):
     return data, spacing, origin, direction
 
 
-def _read_pvti(path: str, root) -> tuple:
+def _read_pvti(path: str, root, array: str | None = None) -> tuple:
     """A ParaView parallel image (``.pvti``: vtkXMLPImageDataWriter, ParaView's Save Data of a distributed
     image): its ``<Piece Extent Source>`` files (``.vti``, beside it) put together over its ``WholeExtent``.
     Pieces may overlap (the shared plane of point data, ghost levels): the overlap holds the same values, the
@@ -267,7 +277,7 @@ def _read_pvti(path: str, root) -> tuple:
         if not os.path.isfile(file):
             raise SceneError(f"scan {path!r}: its Piece {i + 1}'s file {src!r} does not exist (a .pvti is read with "
                              "its piece files, in the folder beside it: copy them together)")
-        parts.append(_read_vti(file, piece_of=path))
+        parts.append(_read_vti(file, piece_of=path, array=array))
     first = parts[0]
     for i, part in enumerate(parts[1:], 2):
         same = (part["cells"] == first["cells"] and part["name"] == first["name"]
