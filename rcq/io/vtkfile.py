@@ -8,7 +8,9 @@ value per cell, centred half a spacing in). Every encoding VTK writes is read: `
 default), LZ4 (the ``lz4`` package's block decoder) or LZMA, with UInt32 or UInt64 headers, either byte
 order (the format's definition: VTK's "VTK File Formats", XML section). The array read is the ``Scalars``
 the point (else cell) data names active, else its first (ParaView's ``vtkValidPointMask`` and ghost arrays
-passed over; with a warning where others remain); it must have one component.
+passed over; with a warning where others remain), or the one ``FILE.vti#NAME`` names; it must have one
+component. A ``.pvti`` (ParaView's parallel image) is read through its pieces' ``.vti`` files, and a ``.pvd``
+or ``.vtm`` that names one ``.vti`` as that file.
 
 VTK's frame has no patient orientation: its coordinates are taken as ITK's physical space (LPS), as ITK
 and 3D Slicer take a legacy ``.vtk``'s (read by SimpleITK's VTK image reader), so the same volume saved
