@@ -530,3 +530,25 @@ def test_vti_array_by_name(tmp_path):
     r = subprocess.run([sys.executable, "-m", "rcq", "render", "ct.vti#temperature", "-o", "x.png", "--res", "16"],
                        cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode == 0 and (tmp_path / "x.png").is_file(), r.stderr
+
+
+def test_slicer_json_curved_segments(tmp_path):
+    """3D Slicer's .vp.json with a curved scalar-opacity segment (sharpness 0.5, midpoint 0.3: Slicer's transfer
+    function editor's handles) and a colour midpoint of 0.8: read as VTK draws them (before the colour-space
+    commit: refused, 'a sharpness other than 0 ... it cannot follow'). The opacity at 100..900 is VTK's Hermite
+    curve written out (``_hermite``); the colour reaches its halfway grey (0.5) at 800, as VTK's midpoint says."""
+    from rcq.scan import presets, vtkcurves
+
+    obj = {"volumeProperties": [{"components": [{
+        "rgbTransferFunction": {"points": [{"x": 0, "color": [0, 0, 0], "midpoint": 0.8, "sharpness": 0},
+                                           {"x": 1000, "color": [1, 1, 1], "midpoint": 0.5, "sharpness": 0}]},
+        "scalarOpacity": {"points": [{"x": 0, "y": 0, "midpoint": 0.3, "sharpness": 0.5},
+                                     {"x": 1000, "y": 1, "midpoint": 0.5, "sharpness": 0}]}}]}]}
+    (tmp_path / "v.vp.json").write_text(json.dumps(obj), encoding="utf-8")
+    tf, _ = presets.resolve(presets.load(str(tmp_path / "v.vp.json")), np.zeros(1))
+    xs = np.array([100.0, 300.0, 500.0, 700.0, 900.0])
+    rgb, a = tf.eval_ref(xs)
+    want = np.array([_hermite(x / 1000, 0.3, 0.5) for x in xs])
+    assert np.abs(a - want).max() <= vtkcurves.TOLERANCE + 1e-6, (a, want)
+    rgb, _ = tf.eval_ref(np.array([800.0]))
+    assert np.allclose(rgb[0], 0.5)
