@@ -17,6 +17,8 @@ Formats, by extension (a folder is a DICOM series):
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
 ``.vti``              VTK XML image data (:mod:`rcq.io.vtkfile`; VTK's frame taken as LPS)
+``.pvti``             ParaView's parallel image: its pieces' ``.vti`` files put together
+``.pvd``, ``.vtm``     ParaView's time series or multiblock file naming one ``.vti`` (several: refused, named)
 ``.vtk``              VTK legacy structured points (SimpleITK; LPS, as ITK and Slicer)
 a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       sorted by position; rescale applied)
@@ -60,7 +62,7 @@ BIGGEST = float(np.finfo(np.float32).max) / 2
 NIFTI_EXTENSIONS = (".nii", ".nii.gz", ".hdr")
 SITK_EXTENSIONS = NIFTI_EXTENSIONS + (".nrrd", ".nhdr", ".mha", ".mhd")
 #: VTK's image files: XML image data (rcq.io.vtkfile) and legacy structured points (SimpleITK's VTK reader)
-VTK_EXTENSIONS = (".vti", ".vtk")
+VTK_EXTENSIONS = (".vti", ".pvti", ".vtk", ".pvd", ".vtm")  # .pvd, .vtm: ParaView's collections of one .vti
 #: one slice of a DICOM series: its whole series is read (the folder's series that holds it)
 DICOM_EXTENSIONS = (".dcm", ".ima")
 RAW_EXTENSIONS = (".raw", ".img", ".bin", ".dat")
@@ -901,9 +903,18 @@ def _check_data_file(path: str) -> None:
                          f"{data!r}): put it beside the header or correct the header's file name")
 
 
+def _vtk_array(path: str) -> tuple[str, str | None]:
+    """``FILE.vti#NAME`` (or ``.pvti``; not a file of that name) as ``(FILE.vti, NAME)``; else ``(path, None)``."""
+    head, sep, name = path.rpartition("#")
+    if sep and name and head.lower().endswith((".vti", ".pvti")) and not os.path.exists(path):
+        return head, name
+    return path, None
+
+
 def is_scan(path: str) -> bool:
     """Whether ``path`` looks like a scan rather than a Mitsuba scene (``.xml``): a folder, a scan's extension,
     or a DICOM file by its content (PACS exports and CDs name slices ``IM0001``, ``I1000000``: no extension)."""
+    path = _vtk_array(path)[0]
     low = path.lower()
     return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS) or _dicom_by_content(path)
 
@@ -929,6 +940,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         volume: which volume (0 to N-1) of a 4D NIfTI, NRRD or MetaImage
             file (a time series) to read; required where it holds several.
     """
+    path, array = _vtk_array(path)  # FILE.vti#NAME: one array of several
     if not os.path.exists(path):
         raise SceneError(f"scan {path!r} does not exist")
     low = path.lower()
@@ -937,6 +949,11 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         header = next((h for h in (path[:-4] + ".hdr", path[:-4] + ".HDR") if os.path.isfile(h)), None)
         if header is not None:
             path, low = header, header.lower()
+    if low.endswith((".pvd", ".vtm")):  # ParaView's time series or multiblock file: the one .vti it names
+        from rcq.io.vtkfile import collection_member
+
+        path = collection_member(path)
+        low = path.lower()
     if os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + MGH_EXTENSIONS
                                                          + (".npy", ".vol")):
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
@@ -954,10 +971,10 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path, volume=volume)
     elif low.endswith(MGH_EXTENSIONS):
         scan = _read_nifti_sheared(path, "nibabel could not read it as MGH", volume)
-    elif low.endswith(".vti"):
+    elif low.endswith((".vti", ".pvti")):  # .pvti: ParaView's parallel image, its pieces' .vti files
         from rcq.io.vtkfile import read_vti
 
-        data, spc, origin, direction = read_vti(path)
+        data, spc, origin, direction = read_vti(path, array)
         scan = Scan(data=data, spacing=spc, origin=LPS_TO_RAS @ origin, direction=LPS_TO_RAS @ direction,
                     source=path, format="vti")
     elif low.endswith(SITK_EXTENSIONS + (".vtk",)):

@@ -1,14 +1,16 @@
 """VTK's image files: XML image data (``.vti``, read here) and legacy structured points (``.vtk``, SimpleITK).
 
 A ``.vti`` (VTK's ``vtkXMLImageDataWriter``, ParaView's *Save Data*) holds one ``<ImageData>`` with
-``Origin``, ``Spacing`` and (VTK 9) ``Direction`` (3 x 3, row-major: column c the direction of index
-axis c), and its arrays in ``<PointData>`` (a value per point: the voxel centres, as ITK's) or
-``<CellData>`` (a value per cell, centred half a spacing in). Every encoding VTK writes is read:
-``ascii``, inline ``binary`` (base64) and ``appended`` (raw or base64), uncompressed or compressed by
-zlib (VTK's and ParaView's default) or LZMA, with UInt32 or UInt64 headers, either byte order (the
-format's definition: VTK's "VTK File Formats", XML section). The array read is the ``Scalars`` the point
-(else cell) data names active, else its first (ParaView's ``vtkValidPointMask`` and ghost arrays passed
-over; with a warning where others remain); it must have one component.
+``Origin``, ``Spacing`` and (VTK 9) ``Direction`` (3 x 3, row-major: column c the direction of index axis
+c), and its arrays in ``<PointData>`` (a value per point: the voxel centres, as ITK's) or ``<CellData>`` (a
+value per cell, centred half a spacing in). Every encoding VTK writes is read: ``ascii``, inline ``binary``
+(base64) and ``appended`` (raw or base64), uncompressed or compressed by zlib (VTK's and ParaView's
+default), LZ4 (the ``lz4`` package's block decoder) or LZMA, with UInt32 or UInt64 headers, either byte
+order (the format's definition: VTK's "VTK File Formats", XML section). The array read is the ``Scalars``
+the point (else cell) data names active, else its first (ParaView's ``vtkValidPointMask`` and ghost arrays
+passed over; with a warning where others remain), or the one ``FILE.vti#NAME`` names; it must have one
+component. A ``.pvti`` (ParaView's parallel image) is read through its pieces' ``.vti`` files, and a ``.pvd``
+or ``.vtm`` that names one ``.vti`` as that file.
 
 VTK's frame has no patient orientation: its coordinates are taken as ITK's physical space (LPS), as ITK
 and 3D Slicer take a legacy ``.vtk``'s (read by SimpleITK's VTK image reader), so the same volume saved
@@ -18,6 +20,7 @@ as ``.vtk``, ``.vti`` or ``.mha`` lands in the same place.
 from __future__ import annotations
 
 import base64
+import os
 import re
 import warnings
 import xml.etree.ElementTree as ET
@@ -35,18 +38,31 @@ _HOW = ("save it from ParaView (File > Save Data) or VTK (vtkXMLImageDataWriter)
         "scalar array, or as .mha (vtkMetaImageWriter)")
 
 
+def _lz4(block: bytes, want: int) -> bytes:
+    """One block of vtkLZ4DataCompressor (LZ4's block format, its size known from the header)."""
+    import lz4.block
+
+    try:
+        return lz4.block.decompress(block, uncompressed_size=want)
+    except lz4.block.LZ4BlockError as exc:
+        raise ValueError(f"LZ4: {exc}") from None
+
+
 def _decompressor(compressor: str | None, path: str):
+    """``decompress(block, want)`` for the file's compressor (``want``: the block's size, from its header)."""
     if compressor in (None, ""):
         return None
     if compressor == "vtkZLibDataCompressor":
-        return zlib.decompress
+        return lambda block, want: zlib.decompress(block)
     if compressor == "vtkLZMADataCompressor":
         import lzma
 
-        return lzma.decompress
+        return lambda block, want: lzma.decompress(block)
+    if compressor == "vtkLZ4DataCompressor":
+        return _lz4
     raise SceneError(f"scan {path!r} is compressed with {compressor!r}, which rcq does not read (it reads "
-                     "vtkZLibDataCompressor, ParaView's default, and vtkLZMADataCompressor): write it with zlib "
-                     "or no compression")
+                     "vtkZLibDataCompressor, ParaView's default, vtkLZ4DataCompressor and vtkLZMADataCompressor): "
+                     "write it with one of those or no compression")
 
 
 class _Source:
@@ -68,8 +84,8 @@ class _Source:
         nb, block, last = words[:3]
         out, at = [], 0
         for k, csize in enumerate(words[3:3 + nb]):
-            raw = self.decompress(blob[at:at + csize])
             want = last if (k == nb - 1 and last) else block
+            raw = self.decompress(blob[at:at + csize], want)
             if len(raw) != want:
                 raise SceneError(f"scan {self.path!r}: a compressed block inflates to {len(raw)} bytes, its header "
                                  f"says {want}: the file is damaged")
@@ -107,21 +123,28 @@ def _split(path: str) -> tuple[bytes, bytes | None]:
         b"</AppendedData></VTKFile>", blob[m.end():]
 
 
-def read_vti(path: str):
-    """A ``.vti`` as ``(data (Z, Y, X), spacing, origin, direction)``, the geometry in VTK's (LPS) frame."""
+def read_vti(path: str, array: str | None = None):
+    """A ``.vti`` (or ``.pvti``) as ``(data (Z, Y, X), spacing, origin, direction)``, the geometry in VTK's
+    (LPS) frame; ``array``: the point or cell data array of that name (``FILE.vti#NAME``), else the active
+    scalars."""
     try:
-        return _read_vti(path)
+        return _read_vti(path, array=array)
+    except SceneError:  # (a ValueError too) a refusal that already says what is wrong
+        raise
     except ValueError as exc:  # an attribute that is not the number it should be (Origin, offset, ...)
         raise SceneError(f"scan {path!r}: its VTK XML could not be read ({exc}): the file is damaged") from None
 
 
-def _read_vti(path: str):
+def _read_vti(path: str, piece_of: str | None = None, array: str | None = None):
+    """read_vti's work; ``piece_of`` (a .pvti's path): return the piece as a dict with its extent instead."""
     head, appended = _split(path)
     try:
         root = ET.fromstring(head)
     except ET.ParseError as exc:
         raise SceneError(f"scan {path!r} is not VTK XML image data (its XML does not parse: {exc})") from None
     kind = root.get("type")
+    if root.tag == "VTKFile" and kind == "PImageData" and piece_of is None:
+        return _read_pvti(path, root, array)
     if root.tag != "VTKFile" or kind != "ImageData":
         what = f"VTK XML of type {kind!r}" if root.tag == "VTKFile" else f"XML whose root is <{root.tag}>"
         raise SceneError(f"scan {path!r} is {what}, not image data (type 'ImageData'): rcq renders a regular "
@@ -151,8 +174,16 @@ def _read_vti(path: str):
     direction = direction * np.where(spacing < 0, -1.0, 1.0)
     spacing = np.abs(spacing)
     # the active scalars of the point data, else of the cell data; else the first array of either
-    array, cells = None, False
-    for tag in ("PointData", "CellData"):
+    wanted, array, cells = array, None, False
+    if wanted is not None:  # FILE.vti#NAME: that array, of the point or the cell data
+        found = [(tag, a) for tag in ("PointData", "CellData") for g in piece.findall(tag)
+                 for a in g.findall("DataArray")]
+        hit = [(tag, a) for tag, a in found if a.get("Name") == wanted]
+        if not hit:
+            names = ", ".join(repr(a.get("Name", "")) for _, a in found) or "none"
+            raise SceneError(f"scan {path!r} has no point or cell data array named {wanted!r}; it holds {names}")
+        array, cells = hit[0][1], hit[0][0] == "CellData"
+    for tag in ("PointData", "CellData") if array is None else ():
         group = piece.find(tag)
         arrays = group.findall("DataArray") if group is not None else []
         # ParaView's masks (Resample To Image's vtkValidPointMask, ghost levels) are not the data
@@ -165,7 +196,7 @@ def _read_vti(path: str):
                 if len(arrays) > 1:
                     warnings.warn(f"scan {path!r}: its {tag} names no active scalars; read its first array, "
                                   f"{array.get('Name', '')!r}, of {', '.join(repr(a.get('Name', '')) for a in arrays)} "
-                                  "(to render another, make it the active scalars, or save it alone)", stacklevel=3)
+                                  f"(to render another: {path}#NAME)", stacklevel=3)
             cells = tag == "CellData"
             break
     if array is None:
@@ -212,11 +243,116 @@ def _read_vti(path: str):
         raise SceneError(f"scan {path!r}: its array {name!r} holds {values.size} values, its extent "
                          f"{extent.tolist()} {count} {'cells' if cells else 'points'}: the file is truncated")
     data = values.reshape(shape[::-1]).astype(dt.newbyteorder("="))  # x fastest: (Z, Y, X)
+    if piece_of is not None:
+        return {"data": data, "extent": extent, "cells": cells, "name": name, "origin": origin, "spacing": spacing,
+                "direction": direction}
     if cells:  # a cell's value sits at its centre, half a spacing in from the cell's first point
         origin = origin + direction @ (0.5 * spacing)
     first = np.array(extent[::2], dtype=np.float64)  # a piece whose extent starts past 0: its first point
     origin = origin + direction @ (spacing * first)
     return data, spacing, origin, direction
+
+
+def _read_pvti(path: str, root, array: str | None = None) -> tuple:
+    """A ParaView parallel image (``.pvti``: vtkXMLPImageDataWriter, ParaView's Save Data of a distributed
+    image): its ``<Piece Extent Source>`` files (``.vti``, beside it) put together over its ``WholeExtent``.
+    Pieces may overlap (the shared plane of point data, ghost levels): the overlap holds the same values, the
+    later piece's kept. Every point (or cell) of the whole extent must come from a piece."""
+    image = root.find("PImageData")
+    pieces = image.findall("Piece")
+    if not pieces:
+        raise SceneError(f"scan {path!r} is a parallel image (.pvti) that names no piece files")
+    try:
+        whole = np.array(image.get("WholeExtent", "").split(), dtype=np.int64)
+    except ValueError:
+        whole = np.zeros(0, np.int64)
+    if whole.size != 6:
+        raise SceneError(f"scan {path!r}: its PImageData's WholeExtent must be 6 integers (got "
+                         f"{image.get('WholeExtent')!r})")
+    folder = os.path.dirname(os.path.abspath(path))
+    parts = []
+    for i, p in enumerate(pieces):
+        src = p.get("Source")
+        if not src:
+            raise SceneError(f"scan {path!r}: its Piece {i + 1} names no Source file")
+        file = os.path.join(folder, src)
+        if not os.path.isfile(file):
+            raise SceneError(f"scan {path!r}: its Piece {i + 1}'s file {src!r} does not exist (a .pvti is read with "
+                             "its piece files, in the folder beside it: copy them together)")
+        parts.append(_read_vti(file, piece_of=path, array=array))
+    first = parts[0]
+    for i, part in enumerate(parts[1:], 2):
+        same = (part["cells"] == first["cells"] and part["name"] == first["name"]
+                and np.allclose(part["spacing"], first["spacing"]) and np.allclose(part["origin"], first["origin"])
+                and np.allclose(part["direction"], first["direction"]))
+        if not same:
+            raise SceneError(f"scan {path!r}: its pieces 1 and {i} differ in their array ({first['name']!r}, "
+                             f"{part['name']!r}), its kind (point or cell data), origin, spacing or direction: they "
+                             "are not pieces of one image")
+    cells = first["cells"]
+    shape = whole[1::2] - whole[::2] + (0 if cells else 1)
+    if np.any(shape < 1):
+        raise SceneError(f"scan {path!r}: its WholeExtent {whole.tolist()} holds no voxels")
+    dtype = np.result_type(*[part["data"].dtype for part in parts])
+    data = np.zeros(shape[::-1], dtype=dtype)
+    have = np.zeros(shape[::-1], dtype=bool)
+    for part in parts:
+        lo = part["extent"][::2] - whole[::2]
+        hi = lo + np.array(part["data"].shape[::-1])
+        if np.any(lo < 0) or np.any(hi > shape):
+            raise SceneError(f"scan {path!r}: a piece's extent {part['extent'].tolist()} lies outside its "
+                             f"WholeExtent {whole.tolist()}")
+        at = tuple(slice(int(a), int(b)) for a, b in zip(lo[::-1], hi[::-1], strict=True))
+        data[at] = part["data"]
+        have[at] = True
+    if not have.all():
+        z, y, x = np.argwhere(~have)[0]
+        raise SceneError(f"scan {path!r}: its pieces leave {int(np.count_nonzero(~have))} of its "
+                         f"{'cells' if cells else 'points'} without a value (the first at index ({x + whole[0]}, "
+                         f"{y + whole[2]}, {z + whole[4]})): a piece file is missing from the .pvti")
+    origin, spacing, direction = first["origin"], first["spacing"], first["direction"]
+    if cells:
+        origin = origin + direction @ (0.5 * spacing)
+    origin = origin + direction @ (spacing * whole[::2].astype(np.float64))
+    return data, spacing, origin, direction
+
+
+#: ParaView's collections: a time series (``.pvd``) and a multiblock data set (``.vtm``), files that name others
+COLLECTION_EXTENSIONS = (".pvd", ".vtm")
+
+
+def collection_member(path: str) -> str:
+    """The one image file (``.vti``, ``.pvti``) a ParaView ``.pvd`` (a time series: ``<DataSet timestep file>``)
+    or ``.vtm`` (a multiblock data set: ``<DataSet file>`` in ``<Block>``) names, its path beside it; a
+    SceneError naming them where it names several (rcq renders one image: the user names one) or none."""
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise SceneError(f"scan {path!r} is not VTK XML (its XML does not parse: {exc})") from None
+    kind = root.get("type", "?")
+    if root.tag != "VTKFile" or kind not in ("Collection", "vtkMultiBlockDataSet"):
+        raise SceneError(f"scan {path!r} is not a ParaView collection (.pvd) or multiblock (.vtm) file (its root "
+                         f"is <{root.tag}> of type {kind!r})")
+    entries = [e for e in root.iter("DataSet") if e.get("file")]
+    folder = os.path.dirname(os.path.abspath(path))
+    what = "time series (.pvd)" if kind == "Collection" else "multiblock data set (.vtm)"
+    if not entries:
+        raise SceneError(f"scan {path!r}: this ParaView {what} names no data file")
+    if len(entries) > 1:
+        listed = ", ".join(e.get("file") + (f" (timestep {e.get('timestep')})" if e.get("timestep") else "")
+                           for e in entries[:4]) + (", ..." if len(entries) > 4 else "")
+        first = os.path.join(os.path.dirname(path), entries[0].get("file"))
+        raise SceneError(f"scan {path!r} is a ParaView {what} of {len(entries)} data files ({listed}); rcq renders "
+                         f"one image: name one of them (e.g. rcq render {first})")
+    member = os.path.join(folder, entries[0].get("file"))
+    if not member.lower().endswith((".vti", ".pvti")):
+        raise SceneError(f"scan {path!r}: this ParaView {what} holds {entries[0].get('file')!r}, not image data "
+                         f"(.vti): rcq renders a regular grid; resample it to an image (ParaView's Resample To "
+                         f"Image) and {_HOW}")
+    if not os.path.isfile(member):
+        raise SceneError(f"scan {path!r}: its data file {entries[0].get('file')!r} does not exist (a .pvd or .vtm "
+                         "is read with the files it names, beside it)")
+    return member
 
 
 def check_legacy(path: str) -> None:

@@ -7,6 +7,12 @@ A preset is a JSON object::
      "tf": {<a transfer function's JSON form, rcq.optics.transfer>},
      "shading": {"shading": "phong", "ambient": 0.1, ...}}   (optional)
 
+(and ``"opacity_unit_paraview": true``: the opacities per ParaView's default unit distance for the scan, its
+bounds' diagonal over the cube root of its cell count; ``"log_scale": true`` where the TF was sampled on a
+log10 scale of the value, ParaView's UseLogScale: such a preset takes no ``@`` rescaling). ``--preset
+NAME@data`` rescales a preset in data units to the scan's range, ``NAME@LO,HI`` to [LO, HI]
+(:func:`rescaled`, ParaView's Rescale to data / custom range).
+
 ``units: "data"``: the TF's values are data values (Hounsfield units for CT).
 ``units: "percentile"``: they are percentiles (0 to 100) of the scan's voxels
 *above its minimum* (so that the background of a masked MR, or the padding
@@ -27,8 +33,10 @@ over, and 99 % of the voxels up to 4000, metal allowed above) and
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 
@@ -41,7 +49,7 @@ from rcq.optics import transfer
 SHADING_KEYS = ("shading", "ambient", "diffuse", "specular", "shininess")
 #: the keys of a preset file (``comment``: a note, JSON having no comments)
 PRESET_KEYS = ("name", "description", "source", "comment", "units", "tf", "shading", "opacity_unit_distance",
-               "opacity_unit_voxels")
+               "opacity_unit_voxels", "opacity_unit_paraview", "log_scale")
 
 
 @dataclass(frozen=True)
@@ -56,9 +64,22 @@ class Preset:
     opacity_unit_distance: float = 0.0
     #: or a number of voxels (the scan's smallest spacing times it; 0 or 1: per voxel)
     opacity_unit_voxels: float = 0.0
+    #: or ParaView's default for the scan (its ScalarOpacityUnitDistance: the bounds' diagonal over the cube
+    #: root of the number of cells, vtkSMBoundsDomain's approximate_cell_length): a ParaView preset's own
+    opacity_unit_paraview: bool = False
+    #: the TF was sampled on a log10 scale of the value (ParaView's UseLogScale): '@' rescaling refused
+    log_scale: bool = False
 
-    def unit_distance(self, spacing) -> float:
-        """raycast's ``opacity_unit_distance`` for a scan of ``spacing`` (mm): 0 keeps the voxel length."""
+    def unit_distance(self, spacing, shape=None) -> float:
+        """raycast's ``opacity_unit_distance`` for a scan of ``spacing`` (mm, x y z) and ``shape`` (its data's,
+        Z Y X; needed by ``opacity_unit_paraview``): 0 keeps the voxel length."""
+        if self.opacity_unit_paraview:
+            if shape is None:
+                raise OptionError(f"preset {self.name}: ParaView's opacity unit distance needs the scan's shape")
+            points = np.asarray(shape[::-1], dtype=np.float64)  # the voxels as ParaView's image points
+            diameter = float(np.linalg.norm((points - 1) * np.asarray(spacing, dtype=np.float64)))
+            cells = float(np.prod(np.maximum(points - 1, 1)))
+            return diameter / np.cbrt(cells) if diameter > 0 else 0.0
         if self.opacity_unit_voxels and self.opacity_unit_voxels != 1.0:
             return float(self.opacity_unit_voxels * np.min(spacing))
         return self.opacity_unit_distance
@@ -98,11 +119,16 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
     if isinstance(voxels, bool) or not isinstance(voxels, (int, float)) or not (voxels == 0 or 1e-6 <= voxels <= 1e6):
         raise OptionError(f"{where}: 'opacity_unit_voxels' must be 0 or a number of voxels in [1e-06, 1e+06] "
                           f"(got {voxels!r})")
-    if unit and voxels:
-        raise OptionError(f"{where}: give 'opacity_unit_distance' (mm) or 'opacity_unit_voxels', not both")
+    paraview = obj.get("opacity_unit_paraview", False)
+    if not isinstance(paraview, bool):
+        raise OptionError(f"{where}: 'opacity_unit_paraview' must be true or false (got {paraview!r})")
+    if sum(map(bool, (unit, voxels, paraview))) > 1:
+        raise OptionError(f"{where}: give one of 'opacity_unit_distance' (mm), 'opacity_unit_voxels' and "
+                          "'opacity_unit_paraview'")
     preset = Preset(name=obj.get("name", where), tf=obj["tf"], units=units, shading=dict(shading),
                     description=obj.get("description", ""), source=obj.get("source", ""),
-                    opacity_unit_distance=float(unit), opacity_unit_voxels=float(voxels))
+                    opacity_unit_distance=float(unit), opacity_unit_voxels=float(voxels),
+                    opacity_unit_paraview=paraview, log_scale=bool(obj.get("log_scale", False)))
     if units == "data":
         transfer.from_json(preset.tf)  # validate now, with the file's name in the error
     elif preset.tf.get("type") not in ("linear", "color_opacity", "colormap"):
@@ -111,8 +137,80 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
     return preset
 
 
+#: ``--preset FILE@data`` / ``FILE@LO,HI``: ParaView's "Rescale to data range" / "Rescale to custom range"
+_RESCALE = re.compile(r"^(?P<name>.+)@(?P<to>data|[^@,]+,[^@,]+)$")
+
+
+def is_rescaled(name_or_path: str) -> bool:
+    """Whether a --preset value carries an '@data' or '@LO,HI' suffix (and is not a file of that name)."""
+    return bool(_RESCALE.match(name_or_path)) and not os.path.exists(name_or_path)
+
+
+def rescaled(preset: Preset, lo: float, hi: float, where: str) -> Preset:
+    """``preset`` with each curve's values mapped linearly from its own first-to-last range onto [lo, hi], as
+    ParaView rescales a colour map and its opacity function (each over its own control points' range)."""
+    if preset.units != "data":
+        raise OptionError(f"{where}: a preset in percentile units follows each scan already; '@' rescales a "
+                          "preset in data units")
+    if preset.log_scale:
+        raise OptionError(f"{where}: its TF is on a log scale (ParaView's UseLogScale), which '@' cannot rescale "
+                          "linearly: rescale it in ParaView (Rescale to data range) and export it again")
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise OptionError(f"{where}: the range to rescale to must be finite lo < hi (got {lo:g}, {hi:g}); a "
+                          "constant scan has no range to rescale to")
+    tf = copy.deepcopy(preset.tf)
+    kind = tf.get("type")
+
+    def fit(rows, key):
+        xs = np.array([float(r[0]) for r in rows])
+        span = xs[-1] - xs[0]
+        if len(xs) > 1 and not span > 0:
+            raise OptionError(f"{where}: its {key!r} spans no range ({xs[0]:g}); nothing to rescale")
+        new = lo + (xs - xs[0]) * ((hi - lo) / span) if len(xs) > 1 else np.array([lo])
+        new[-1] = hi if len(xs) > 1 else new[-1]
+        for i in range(1, len(new)):  # values a float32 step apart may meet when the range shrinks: kept apart
+            if new[i] <= new[i - 1]:
+                new[i] = float(np.nextafter(np.float32(new[i - 1]), np.float32(np.inf)))
+        for r, v in zip(rows, new, strict=True):
+            r[0] = float(v)
+
+    if kind == "color_opacity":
+        fit(tf["color"], "color")
+        fit(tf["opacity"], "opacity")
+    elif kind == "linear":
+        fit(tf["points"], "points")
+    elif kind == "colormap":
+        tf["range"] = [lo, hi]
+        fit(tf["opacity"], "opacity")
+    else:
+        raise OptionError(f"{where}: '@' rescales TFs of type 'color_opacity', 'linear' or 'colormap' (got "
+                          f"{kind!r})")
+    transfer.from_json(tf)
+    return dataclasses.replace(preset, tf=tf, source=f"{preset.source}; rescaled to [{lo:g}, {hi:g}]")
+
+
 def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
-    """A bundled preset by name (``auto`` needs ``data``), or a preset or TF from a JSON file."""
+    """A bundled preset by name (``auto`` needs ``data``), or a preset or TF from a JSON file; a suffix
+    ``@data`` rescales it to the data's range (its smallest to its largest value), ``@LO,HI`` to [LO, HI]
+    (:func:`rescaled`). A name with an ``@`` of another form, or one that is a file, is taken as it is."""
+    m = _RESCALE.match(name_or_path)
+    if is_rescaled(name_or_path):
+        base = load(m.group("name"), data)
+        if m.group("to") == "data":
+            if data is None:
+                raise OptionError(f"preset {name_or_path!r}: '@data' rescales to the scan's range; no data given")
+            finite = np.asarray(data, dtype=np.float64)
+            finite = finite[np.isfinite(finite)]
+            if finite.size == 0:
+                raise OptionError(f"preset {name_or_path!r}: '@data': the scan has no finite value")
+            lo, hi = float(finite.min()), float(finite.max())
+        else:
+            try:
+                lo, hi = (float(v) for v in m.group("to").split(","))
+            except ValueError:
+                raise OptionError(f"preset {name_or_path!r}: the suffix must be '@data' or '@LO,HI' with numbers "
+                                  f"(got '@{m.group('to')}')") from None
+        return rescaled(base, lo, hi, name_or_path)
     if name_or_path == "auto":
         if data is None:
             raise OptionError("preset 'auto' picks a preset from the data; no data given")
