@@ -559,6 +559,7 @@ CASES = (
     {"order": "post", "empty_space_skipping": False},
     {"order": "post", "skip_gaps": 4},
     {"order": "post", "opacity_aov": True},
+    {"order": "post", "hide_emitters": True},  # the environment seen through the volume left out (volpath's)
     # error_target (issue 19): each ray's step from the block walk's bound
     {"order": "post", "error_target": 1.0 / 255.0, "samples_per_voxel": 0.5},
     {"order": "post", "error_target": 1.0 / 255.0, "skip_gaps": 3},

@@ -141,12 +141,13 @@ def test_device_checks_help_and_refusal_give_the_cpu_dry_run_that_works():
 
     script = os.path.join(os.path.dirname(README), "benchmarks", "device_check.py")
     help_text = subprocess.run([sys.executable, script, "--help"], capture_output=True, text=True, timeout=60).stdout
-    assert "with --variant llvm_ad_rgb: a quick dry run on the CPU" in " ".join(help_text.split())
+    # (review29 gave the dry run its own flag, --dry-run: the help and the refusal name it)
+    assert "a dry run on the CPU: --dry-run" in " ".join(help_text.split())
     import drjit as dr
 
     if not dr.has_backend(dr.JitBackend.CUDA):
         proc = subprocess.run([sys.executable, script, "--quick"], capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 2 and "--variant llvm_ad_rgb --quick" in proc.stdout, proc.stdout
+        assert proc.returncode == 2 and "python benchmarks/device_check.py --dry-run" in proc.stdout, proc.stdout
 
 
 def test_fits_start_says_the_forms_it_takes(tmp_path, capsys):

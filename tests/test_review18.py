@@ -149,8 +149,10 @@ def test_a_variant_from_the_environment_is_named_as_such(tmp_path, value):
         pytest.skip("this machine has a CUDA GPU")
     assert proc.returncode == 2, proc.stderr[-2000:]
     line = _last_line(proc)
-    assert line.startswith(f"rcq: error: could not start variant {value!r} (from $RCQ_VARIANT" if value.startswith(
-        "cuda") else f"rcq: error: variant {value!r} (from $RCQ_VARIANT: unset it or give --variant)"), line
+    # (a CUDA variant without a GPU is now named as such before Mitsuba is touched: review29)
+    assert line.startswith(f"rcq: error: variant {value!r} (from $RCQ_VARIANT: unset it or give --variant)"), line
+    if value.startswith("cuda"):
+        assert "needs an NVIDIA GPU" in line and "--variant llvm_ad_rgb" in line, line
     assert ".." not in line and len(proc.stderr.decode().strip().splitlines()) == 1, proc.stderr
     proc = _rcq([*args, "--variant", "llvm_ad_rgb"], tmp_path, RCQ_VARIANT=value, RCQ_SCENES=str(tmp_path / "scenes"))
     assert proc.returncode == 0, proc.stderr[-2000:]
