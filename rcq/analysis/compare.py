@@ -191,21 +191,27 @@ def _raycast(f, own=None):
 
 
 def time_to_reach(points, target: float, rates=None, monte_carlo: bool = True):
-    """Seconds to reach RMSE ``target``, log-log interpolated; (seconds, how). Beyond the points it is
-    extrapolated from the one of the highest rate (``rates``: each point's spp or f; without them the
-    slowest point): as 1/sqrt(spp) for Monte Carlo (volpath); for a ray caster (``monte_carlo=False``),
-    whose error is its deterministic discretisation error (the same pixel samples as its reference),
-    error ~ f^-p with p from the two highest f, and time ~ f. (Timings of small images are noisy: the
-    slowest point may be the lowest setting, far from the target.)"""
-    pts = sorted(points)
+    """Seconds to reach RMSE ``target``, log-log interpolated; (seconds, how). The points are taken in the
+    order of their setting (``rates``: each point's spp or f; without them, of their seconds), as the speed
+    against error chart draws them: between the two neighbouring settings whose errors straddle the target,
+    interpolated, but never more than the least time of a setting measured to reach it ("measured" then,
+    as where the lowest setting is below the target already). (Sorted by seconds, the noisy timings of small
+    images paired settings that are not neighbours, and the answer could exceed a measured time that
+    reached the target: review26.) Beyond the points it is extrapolated from the one of the highest rate
+    (without ``rates``, the slowest point): as 1/sqrt(spp) for Monte Carlo (volpath); for a ray caster
+    (``monte_carlo=False``), whose error is its deterministic discretisation error (the same pixel samples
+    as its reference), error ~ f^-p with p from the two highest f, and time ~ f. (Timings of small images
+    are noisy: the slowest point may be the lowest setting, far from the target.)"""
+    pts = [p for _, p in sorted(zip(rates, points, strict=True))] if rates is not None else sorted(points)
+    reached = [s for s, e in pts if e <= target]
     for (s0, e0), (s1, e1) in zip(pts, pts[1:], strict=False):
         if e0 >= target >= e1 and e0 > 0 and e1 > 0:
             w = (math.log(target) - math.log(e0)) / (math.log(e1) - math.log(e0))
-            return math.exp(math.log(s0) + w * (math.log(s1) - math.log(s0))), "interpolated"
-    reached = [s for s, e in pts if e <= target]
+            s = math.exp(math.log(s0) + w * (math.log(s1) - math.log(s0)))
+            return (s, "interpolated") if s <= min(reached) else (min(reached), "measured")
     if reached:
         return min(reached), "measured"
-    by_rate = [p for _, p in sorted(zip(rates, points, strict=True))] if rates is not None else pts
+    by_rate = pts  # by rate where rates are given
     s, e = by_rate[-1]
     if monte_carlo:
         return s * (e / target) ** 2, "extrapolated (error ~ 1/sqrt(time))"
