@@ -30,3 +30,58 @@ def test_time_to_rmse_interpolates_between_neighbouring_settings_not_neighbourin
     swapped = list(zip([0.0019, 0.0031, 0.0030, 0.0042], errors, strict=True))
     s, how = time_to_reach(swapped, 1e-5, rates=rates, monte_carlo=False)
     assert how == "measured" and s == 0.0030, (s, how)  # interpolation 0.00305 is above f = 2's measured 0.0030
+
+
+def _strict(text: str):
+    """JSON as RFC 8259 has it (Python's reader takes Infinity and NaN; JavaScript's JSON.parse does not)."""
+    import json
+
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_study_results_are_strict_json_and_a_resumed_study_reads_its_own_values(tmp_path, monkeypatch):
+    """``rcq study -o out`` where a section measures a time to an error never reached (volpath's
+    ``time_to_rmse`` gives inf, its ratio inf/inf = NaN; a PSNR of an exact image is inf), interrupted and
+    run again. Before: results.json held ``Infinity`` and ``NaN`` (3 of them here; node's JSON.parse and
+    every strict reader refuse the file), and the checkpoint of each section too. Now both are strict JSON:
+    each such number null, the section's ``non_finite`` naming it (``numbers/never/raycast/0``:
+    "Infinity") and a top-level note; the resumed study keeps the section and writes the same file."""
+    import numpy as np
+
+    from rcq.analysis import study as st
+
+    def measured(self):
+        self.section("measured", "A section that never reaches its target", "t", [],
+                     {"never": {"raycast": [float("inf"), "not reached"], "ratio": float("nan")},
+                      "psnr_db": [np.float32("inf"), 31.5], "drop": -np.inf, "count": np.int64(3)})
+        self.claim("says", "measured", "yes")
+
+    def plain(self):
+        self.section("plain", "A finite section", "t", [], {"x": [1.0, 2.0]})
+
+    monkeypatch.setattr(st, "SECTIONS", ("measured", "plain"))
+    monkeypatch.setattr(st, "SECTION_SCENES", {"measured": (), "plain": ()})
+    monkeypatch.setattr(st.Study, "measured", measured, raising=False)
+    monkeypatch.setattr(st.Study, "plain", plain, raising=False)
+    out = tmp_path / "study"
+    lines = []
+    st.run_study(str(out), quick=True, progress=lines.append)
+    first = _strict((out / "results.json").read_text())
+    numbers = first["sections"]["measured"]["numbers"]
+    assert numbers["never"] == {"raycast": [None, "not reached"], "ratio": None}
+    assert numbers["psnr_db"] == [None, 31.5] and numbers["drop"] is None and numbers["count"] == 3
+    assert first["sections"]["measured"]["non_finite"] == {
+        "numbers/never/raycast/0": "Infinity", "numbers/never/ratio": "NaN", "numbers/psnr_db/0": "Infinity",
+        "numbers/drop": "-Infinity"}
+    assert "non_finite" not in first["sections"]["plain"] and "null" in first["note"]
+    for ckpt in (out / ".sections").iterdir():
+        _strict(ckpt.read_text())
+    assert "Infinity" not in (out / "index.html").read_text()
+    lines.clear()
+    st.run_study(str(out), quick=True, progress=lines.append)  # resumed: both kept
+    assert sum("done before, kept" in line for line in lines) == 2, lines
+    again = _strict((out / "results.json").read_text())
+    assert again["sections"] == first["sections"] and again["claims"] == first["claims"]

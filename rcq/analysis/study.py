@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import html
 import json
+import math
 import os
 import time
 
@@ -358,12 +359,54 @@ class Study:
         self.results["this_run_seconds"] = time.perf_counter() - self.t0
         self.results["seconds"] = sum(self.results.get("section_seconds", {}).values()) or \
             self.results["this_run_seconds"]
+        self.results["sections"] = {k: finite_section(v) for k, v in self.results["sections"].items()}
+        if any("non_finite" in v for v in self.results["sections"].values()):
+            self.results["note"] = NON_FINITE_NOTE
+        self.results = finite_json(self.results)
         with io.atomic_path(os.path.join(self.out, "results.json"), ".json") as tmp, \
                  open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(self.results, fh, indent=2, default=float)
+            json.dump(self.results, fh, indent=2, allow_nan=False, default=float)
         with io.atomic_path(os.path.join(self.out, "index.html"), ".html") as tmp, \
                  open(tmp, "w", encoding="utf-8") as fh:
             fh.write(render_html(self.results))
+
+
+#: what a null in results.json may stand for (review26: the file held Infinity and NaN, which are not JSON)
+NON_FINITE_NOTE = ("JSON has no Infinity or NaN: a non-finite number (a time to an error never reached, "
+                   "Infinity; a ratio of two of them, NaN) is written as null, and the section's 'non_finite' "
+                   "names each such value by its path and says what it was")
+
+
+def finite_json(value, notes: dict | None = None, path: str = ""):
+    """``value`` as strict JSON (RFC 8259) can hold it: every non-finite float (NumPy's too) as None, its
+    path (``numbers/time_to_rmse/0.001/ratio``) and what it was ("Infinity", "-Infinity", "NaN") into
+    ``notes``; NumPy numbers as Python's. A section stored so reads back as it was written, kept or not."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        x = float(value)
+        if math.isfinite(x):
+            return x
+        if notes is not None:
+            notes[path] = "NaN" if math.isnan(x) else ("Infinity" if x > 0 else "-Infinity")
+        return None
+    if isinstance(value, dict):
+        return {k: finite_json(v, notes, f"{path}/{k}" if path else str(k)) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_json(v, notes, f"{path}/{i}" if path else str(i)) for i, v in enumerate(value)]
+    return value
+
+
+def finite_section(section: dict) -> dict:
+    """A section as it is stored and shown: strict JSON, with ``non_finite`` naming its nulls that were
+    Infinity or NaN (:func:`finite_json`)."""
+    notes: dict = {}
+    out = finite_json({k: v for k, v in section.items() if k != "non_finite"}, notes)
+    if notes or section.get("non_finite"):
+        out["non_finite"] = {**(section.get("non_finite") or {}), **notes}
+    return out
 
 
 def _within_verdict(bits) -> str:
@@ -402,7 +445,7 @@ def render_html(results: dict) -> str:
         for src, caption in sec["images"]:
             parts.append(f"<figure><img src='{e(src)}' alt='{e(caption)}'><figcaption>{e(caption)}"
                          "</figcaption></figure>")
-        numbers = json.dumps(sec["numbers"], indent=1, default=float)[:6000]
+        numbers = json.dumps(finite_json(sec["numbers"]), indent=1, default=float)[:6000]
         parts.append(f"<details><summary>numbers</summary><pre>{e(numbers)}</pre></details>")
     parts.append("</body></html>")
     return "\n".join(parts)
@@ -535,9 +578,11 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
             yield k, name, ckpt, key, redo
 
     def store(k, name, ckpt, key, redo, section, claims, took):
+        # Stored as it is shown: strict JSON (a kept section reads back the values a fresh one writes)
+        section, claims = finite_section(section), finite_json(claims)
         with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
             json.dump({"key": key, "seconds": took, "section": section, "claims": claims,
-                       "files": section_files(out_dir, section)}, fh, default=float)
+                       "files": section_files(out_dir, section)}, fh, allow_nan=False, default=float)
         done[name] = (section, claims, took)
         # Reported once its checkpoint is on disk: a section announced done is never redone.
         progress(f"[{k}/{len(SECTIONS)}] {section['title']} ({took:.0f} s){redo}")
