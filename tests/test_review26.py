@@ -85,3 +85,32 @@ def test_study_results_are_strict_json_and_a_resumed_study_reads_its_own_values(
     assert sum("done before, kept" in line for line in lines) == 2, lines
     again = _strict((out / "results.json").read_text())
     assert again["sections"] == first["sections"] and again["claims"] == first["claims"]
+
+
+def test_sweep_loads_its_scene_once(tmp_path, monkeypatch):
+    """``rcq sweep iso --param samples_per_voxel=1,2 -D res=16 --spp 1 -o out``: the scene was loaded once
+    to check every combination and once more to render them (the MNI scan's scene 0.16 s each here; a
+    user's 512^3 volume, seconds of reading and uploading it twice). Now the scenes checked are the ones
+    rendered: 1 load for an option sweep (before 2); a sweep of 3 values of a default, 4 loads (before 6:
+    the first two scenes stay loaded from the check, the third is loaded again). The images are those of
+    a fresh load (the sweep's bit-for-bit check against workers is test_distributed's)."""
+    import rcq.scenes
+    from rcq.analysis import sweep
+
+    calls = []
+    real = sweep.load_scene_with
+
+    def counting(path, defs, *a, **k):
+        calls.append(dict(defs))
+        return real(path, defs, *a, **k)
+
+    monkeypatch.setattr(sweep, "load_scene_with", counting)
+    scene = rcq.scenes.path("iso.xml")
+    res = sweep.run_sweep(scene, [("samples_per_voxel", ["1", "2"])], str(tmp_path / "a"),
+                          defines={"res": "16"}, spp=1, progress=lambda line: None)
+    assert len(calls) == 1, calls
+    assert [r["kept"] for r in res.records] == [False, False]
+    calls.clear()
+    sweep.run_sweep(scene, [("f", ["1", "2", "4"])], str(tmp_path / "b"), defines={"res": "16"}, spp=1,
+                    progress=lambda line: None)
+    assert len(calls) == 4, calls

@@ -142,16 +142,22 @@ def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = N
         renderer = getattr(scene.integrator(), "renderer", None)
         return scene, renderer, None if renderer is None else renderer.options
 
-    from rcq.io.scene import scene_files
-
-    # Kept while the scene file and every file it loads are unchanged (a long-lived worker sees edits).
-    files = distribute.stamp([scene_path, *scene_files(scene_path, scene_defs)])
-    scene, renderer, loaded = distribute.cached(("sweep", files, tuple(sorted(scene_defs.items()))), load)
+    scene, renderer, loaded = distribute.cached(_cache_key(scene_path, scene_defs), load)
     if opts and renderer is None:
         raise _not_raycast(opts, scene)
     if renderer is not None:
         renderer.options = loaded.with_(**opts) if opts else loaded
     return scene
+
+
+def _cache_key(scene_path: str, scene_defs: dict) -> tuple:
+    """What a loaded scene is kept by in this process (:func:`rcq.analysis.distribute.cached`): the scene file
+    and every file it loads, unchanged (a long-lived worker sees edits), and its defines."""
+    from rcq.analysis import distribute
+    from rcq.io.scene import scene_files
+
+    files = distribute.stamp([scene_path, *scene_files(scene_path, scene_defs)])
+    return ("sweep", files, tuple(sorted(scene_defs.items())))
 
 
 def render_combination(spec: dict) -> dict:
@@ -179,10 +185,13 @@ def _check_names(scene_path: str, names) -> None:
                           f"options: {', '.join(sorted(OPTION_NAMES))})")
 
 
-def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None) -> dict:
+def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None, keep: bool = False) -> dict:
     """Load and check every combination (and the reference) without rendering: a bad name or value,
     a zero sample count or film size fails here, before any file is written. Returns the pixels the medium
-    covers (:func:`rcq.analysis.compare.medium_pixels`) by the scene's defines (sorted items)."""
+    covers (:func:`rcq.analysis.compare.medium_pixels`) by the scene's defines (sorted items). ``keep``
+    (a sweep rendered in this process): the scenes the renders need first (the reference's, then the
+    combinations' in order, :data:`~rcq.analysis.distribute.SCENES_KEPT` of them) stay loaded for them
+    (review26: every scene was loaded twice, to check and to render)."""
     _check_names(scene_path, [n for n, _ in params] + list(reference or {}))
     names = [n for n, _ in params]
     twice = sorted({n for n in names if names.count(n) > 1})
@@ -221,6 +230,13 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
     if reference:
         configs.append(dict(reference))
     seen = []  # (defines, renderer or None, film size) of each distinct scene
+    from rcq.analysis import distribute
+
+    first = []  # the defines of the scenes rendered first (the reference's first), kept loaded where ``keep``
+    for config in ([configs[-1]] if reference else []) + configs:
+        d = _split(config, defines)[0]
+        if keep and d not in first and len(first) < distribute.SCENES_KEPT:
+            first.append(d)
     masks = {}  # the pixels the medium covers, by the scene's defines
     sizes = []  # the film size of each config (the reference's last)
     loads = len({tuple(sorted(_split(c, defines)[0].items())) for c in configs})
@@ -244,6 +260,9 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
 
                 masks[_defs_key(scene_defs)] = medium_pixels(scene)
             seen.append((scene_defs, renderer, size))
+            if scene_defs in first:  # as _scene loads it: the renderer's options those of the XML
+                loaded = (scene, renderer, None if renderer is None else renderer.options)
+                distribute.cached(_cache_key(scene_path, scene_defs), lambda loaded=loaded: loaded)
             del scene
         sizes.append(size)
         if opts:
@@ -379,8 +398,14 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         raise OptionError("sweep: give at least one --param name=v1,v2,...")
     distribute.check_flags(workers, scheduler)
     defines = {k: str(v) for k, v in (defines or {}).items()}
-    masks = validate(scene_path, params, defines, spp, reference, progress=progress)
-    _claim_folder(out_dir, scene_path, fresh)
+    serial = workers is None and not scheduler
+    try:  # in this process, the scenes checked are the ones rendered
+        masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial)
+        _claim_folder(out_dir, scene_path, fresh)
+    except BaseException:
+        if serial:
+            distribute.STATE["cache"].clear()
+        raise
     names = [n for n, _ in params]
     combos = list(itertools.product(*(v for _, v in params)))
     result = SweepResult(params)
