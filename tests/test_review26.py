@@ -114,3 +114,41 @@ def test_sweep_loads_its_scene_once(tmp_path, monkeypatch):
     sweep.run_sweep(scene, [("f", ["1", "2", "4"])], str(tmp_path / "b"), defines={"res": "16"}, spp=1,
                     progress=lambda line: None)
     assert len(calls) == 4, calls
+
+
+def _exrs(folder):
+    return sorted(p.name for p in folder.glob("*.exr"))
+
+
+def test_a_resumed_sweep_knows_its_images_whatever_the_order_of_param_and_sets_an_earlier_sweeps_aside(tmp_path):
+    """A user's sweep ``rcq sweep iso --param samples_per_voxel=1,2 --param order=pre,post -D res=16 --spp 1
+    -o out`` (4 images), run again with the flags the other way round (``--param order=pre,post --param
+    samples_per_voxel=1,2``): before, none of the 4 was recognised (other file names): all 4 rendered again
+    and the folder held 8 EXRs, the first run's 4 beside this one's. Now the 4 are renamed and kept, the
+    folder holds 4. Then ``--param samples_per_voxel=1,4 --param order=post``: before, the 3 images of
+    combinations it does not have (and their records, PNGs, difference images) stayed in ``out`` beside its
+    2, with an earlier difference image, where they could be taken for its own; now they are moved to
+    ``out/earlier/`` (said in a line), ``out`` holds this sweep's 2 images, its tables and nothing else of
+    the earlier sweep; ``--fresh`` removes ``earlier/`` with the rest."""
+    import rcq.scenes
+    from rcq.analysis.sweep import run_sweep
+
+    scene, out, lines = rcq.scenes.path("iso.xml"), tmp_path / "out", []
+    kw = {"defines": {"res": "16"}, "spp": 1, "progress": lines.append}
+    run_sweep(scene, [("samples_per_voxel", ["1", "2"]), ("order", ["pre", "post"])], str(out), **kw)
+    assert len(_exrs(out)) == 4
+    res = run_sweep(scene, [("order", ["pre", "post"]), ("samples_per_voxel", ["1", "2"])], str(out), **kw)
+    assert [r["kept"] for r in res.records] == [True] * 4
+    assert _exrs(out) == sorted(f"order-{o}_samples_per_voxel-{f}.exr" for o in ("pre", "post") for f in "12")
+    lines.clear()
+    res = run_sweep(scene, [("samples_per_voxel", ["1", "4"]), ("order", ["post"])], str(out), **kw)
+    assert [r["kept"] for r in res.records] == [True, False]
+    assert _exrs(out) == ["samples_per_voxel-1_order-post.exr", "samples_per_voxel-4_order-post.exr"]
+    assert sorted(p.name for p in out.glob("diff_*")) == ["diff_samples_per_voxel-4_order-post.png"]
+    assert len(_exrs(out / "earlier")) == 3 and any("moved to" in line and "earlier" in line for line in lines)
+    kept = {p.name for p in out.iterdir()}
+    assert {n for n in kept if n.endswith(".json")} == {"sweep.json", "results.json",
+                                                       "samples_per_voxel-1_order-post.json",
+                                                       "samples_per_voxel-4_order-post.json"}
+    run_sweep(scene, [("samples_per_voxel", ["1"])], str(out), fresh=True, **kw)
+    assert not (out / "earlier").exists() and _exrs(out) == ["samples_per_voxel-1.exr"]

@@ -34,12 +34,16 @@ combination whose EXR is present and whose record's key equals the key of
 what would be rendered now is kept, so an interrupted sweep resumes; any
 other is rendered again, and the progress line says what changed. A folder
 that holds another scene's sweep is refused (``fresh=True``, ``--fresh``,
-replaces it). Every combination is loaded and checked (names, values,
+replaces it). A stored image of the same combination under another order of
+the parameters is renamed and kept by the same rule; an earlier sweep's
+images of other combinations, and its tables, are moved into ``earlier/``
+(:func:`_tidy`). Every combination is loaded and checked (names, values,
 sample count, film size) before the folder is touched.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import itertools
 import json
@@ -344,9 +348,95 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
         if fresh:
             for n in _sweep_outputs(out_dir):
                 os.remove(os.path.join(out_dir, n))
+            if os.path.isdir(os.path.join(out_dir, EARLIER)):  # what earlier sweeps left, set aside by _tidy
+                import shutil
+
+                shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
     os.makedirs(out_dir, exist_ok=True)
     with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump({"scene": here}, fh)
+
+
+#: the subfolder an earlier sweep's files (combinations this sweep has not, their tables) are moved into
+EARLIER = "earlier"
+
+
+def _config_id(config: dict) -> tuple:
+    """A combination whatever the order of its parameters (``--param`` flags in another order)."""
+    return tuple(sorted((str(k), str(v)) for k, v in config.items()))
+
+
+def _tidy(out_dir: str, configs: list[dict], params, reference, progress) -> None:
+    """Make the folder this sweep's before it renders (review26). An image stored under the name of the same
+    combination with its parameters in another order (``--param`` flags swapped) is renamed, its record
+    with it, so that it is kept as any stored image is (its key decides); the images of combinations this
+    sweep does not have (an earlier sweep's other values or parameters), a reference this sweep does not
+    render, and tables and a contact sheet of other parameters are moved into ``earlier/``, where they
+    cannot be taken for this sweep's; the line says how many."""
+    import shutil
+
+    wanted = {config_name(c): c for c in configs}
+    stored = {}
+    for n in sorted(os.listdir(out_dir)):
+        if not n.endswith(".json") or n in (MANIFEST, "results.json", "reference.json"):
+            continue
+        rec = _read_record(os.path.join(out_dir, n))
+        if rec is not None:
+            stored[n[:-5]] = rec
+    by_id = {_config_id(rec["config"]): stem for stem, rec in stored.items() if stem not in wanted}
+    renamed = 0
+    for stem, config in wanted.items():
+        other = by_id.get(_config_id(config))
+        if stem in stored or other is None:
+            continue
+        for ext in (".exr", ".png"):
+            if os.path.isfile(os.path.join(out_dir, other + ext)):
+                os.replace(os.path.join(out_dir, other + ext), os.path.join(out_dir, stem + ext))
+        with io.atomic_path(os.path.join(out_dir, stem + ".json"), ".json") as tmp, \
+                open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(dict(stored.pop(other), config=config, name=stem), fh, indent=2)
+        os.remove(os.path.join(out_dir, other + ".json"))
+        with contextlib.suppress(FileNotFoundError):  # a difference to another neighbour: made again
+            os.remove(os.path.join(out_dir, "diff_" + other + ".png"))
+        renamed += 1
+    names = set(os.listdir(out_dir))
+    moved = sorted(stem for stem in stored if stem not in wanted)
+    files = [m for stem in moved for m in (stem + ".json", stem + ".exr", stem + ".png", "diff_" + stem + ".png")]
+    if not reference:
+        files += ["reference.json", "reference.exr", "reference.png"]
+    tables = _read_record(os.path.join(out_dir, "results.json"), need=("params",))
+    if tables is not None and (tables.get("params") != [[n, list(v)] for n, v in params]
+                               or tables.get("reference") != (dict(reference) if reference else None)):
+        files += ["results.json", "results.csv", "contact_sheet.png"]
+    files = [m for m in files if m in names and os.path.isfile(os.path.join(out_dir, m))]
+    if renamed:
+        progress(f"{renamed} stored image{'s' if renamed > 1 else ''} of the same combinations under another order "
+                 "of --param: renamed to this order (kept where their keys match)")
+    if files:
+        earlier = os.path.join(out_dir, EARLIER)
+        os.makedirs(earlier, exist_ok=True)
+        for m in files:
+            os.replace(os.path.join(out_dir, m), os.path.join(earlier, m))
+        what = f"{len(moved)} image{'s' if len(moved) != 1 else ''} of combinations this sweep has not" \
+            + (f" ({', '.join(moved[:3])}{', ...' if len(moved) > 3 else ''})" if moved else "")
+        progress(f"an earlier sweep's files in {out_dir} ({what}; {len(files)} files in all, with its tables "
+                 f"where their parameters differ) moved to {earlier}, not to be taken for this sweep's")
+    elif os.path.isdir(os.path.join(out_dir, EARLIER)) and not os.listdir(os.path.join(out_dir, EARLIER)):
+        shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
+
+
+def _read_record(path: str, need=("config", "key")) -> dict | None:
+    """A JSON object holding ``need`` (a record: its config and key), else None."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            rec = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(rec, dict) or any(k not in rec for k in need):
+        return None
+    if "config" in need and not isinstance(rec["config"], dict):
+        return None
+    return rec
 
 
 def _damaged(exr: str, png: str) -> str | None:
@@ -420,6 +510,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 "seed": seed, "old_key": old_key}
 
     configs = [dict(zip(names, values, strict=True)) for values in combos]
+    _tidy(out_dir, configs, params, reference, progress)
     paths = [(os.path.join(out_dir, config_name(c) + ".exr"), os.path.join(out_dir, config_name(c) + ".json"))
              for c in configs]
     olds = [_stored(exr, rec) for exr, rec in paths]
@@ -578,6 +669,9 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
             if ref_img is not None and "rmse_vs_reference" not in record:
                 record.update(_vs_reference(img, ref_img, mask))
             record["diff_to"] = None
+            if ci == 0:  # no difference: one left by an earlier sweep, to another neighbour, would be taken for it
+                with contextlib.suppress(FileNotFoundError):
+                    os.remove(os.path.join(out_dir, "diff_" + record["name"] + ".png"))
             if ci > 0:
                 prev = (result.params[0][1][ci - 1],) + tuple(rest)
                 record["diff_to"] = config_name(dict(zip(names, prev, strict=True)))
