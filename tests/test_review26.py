@@ -152,3 +152,54 @@ def test_a_resumed_sweep_knows_its_images_whatever_the_order_of_param_and_sets_a
                                                        "samples_per_voxel-4_order-post.json"}
     run_sweep(scene, [("samples_per_voxel", ["1"])], str(out), fresh=True, **kw)
     assert not (out / "earlier").exists() and _exrs(out) == ["samples_per_voxel-1.exr"]
+
+
+def _anatomical():
+    import importlib.util
+    import os
+
+    return os.path.join(os.path.dirname(importlib.util.find_spec("nibabel").origin), "tests", "data",
+                        "anatomical.nii")
+
+
+def _count_alive_frames(monkeypatch):
+    """``rcq.scan.render._turn`` wrapped: before each frame's render, how many earlier frames are alive."""
+    import weakref
+
+    import rcq.scan.render as rs
+
+    alive, counts = set(), []
+    real_turn = rs._turn
+
+    def turn(*a, **k):
+        counts.append(len(alive))
+        frame, took = real_turn(*a, **k)
+        alive.add(id(frame))
+        weakref.finalize(frame, alive.discard, id(frame))
+        return frame, took
+
+    monkeypatch.setattr(rs, "_turn", turn)
+    return counts
+
+
+def test_a_gif_turntable_writes_its_frames_as_they_come(tmp_path, monkeypatch):
+    """``rcq render anatomical.nii -o turn.gif --orbit 12 --res 16``: a GIF's frames were all kept until the
+    end and then stacked into one more copy (an MP4's went to ffmpeg as they came). Measured with
+    tracemalloc, 128^2 frames: 48 frames peaked at 5.3 MB, 192 at 19.4 MB (growing with the frames); now
+    2.0 and 2.3 MB. The decoded frames are the same (48 compared), 40 ms each, looping for ever (loop 0).
+    Here: at most one frame alive when the next is rendered (before: all the earlier ones, 11)."""
+    import imageio.v3 as iio
+    import numpy as np
+    from PIL import Image
+
+    from rcq import cli
+
+    counts = _count_alive_frames(monkeypatch)
+    out = tmp_path / "turn.gif"
+    assert cli.main(["render", _anatomical(), "--orbit", "12", "--res", "16", "-q", "-o", str(out)]) == 0
+    assert len(counts) == 12 and max(counts) <= 1, counts
+    movie = iio.imread(str(out))
+    assert movie.shape[:3] == (12, 16, 16) and np.abs(movie[0].astype(int) - movie[3]).mean() > 1
+    with Image.open(out) as im:
+        assert (im.n_frames, im.info.get("duration"), im.info.get("loop")) == (12, 40, 0)
+

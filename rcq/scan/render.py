@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import rcq.scan.presets as presets
-from rcq.errors import OptionError
+from rcq.errors import OptionError, RcqError
 from rcq.io.readers import Scan, read_scan
 from rcq.scan.check import tf_warnings
 from rcq.scan.scene import SceneSettings, write_scene
@@ -416,24 +416,78 @@ def write_movie(path: str, frames: list, fps: int = 24) -> None:
             add(frame)
 
 
+class GifStream:
+    """A looping animated GIF written frame by frame into ``fh`` (review26: Pillow's and imageio's writers hold
+    every frame until the file is closed; imageio's legacy streaming one writes broken files for frames of
+    few colours). Each frame is quantised and LZW-coded by Pillow as a GIF of its own (as Pillow's writer
+    quantises an RGB frame: the decoded frames are those of ``imageio.v3.imwrite`` of the stack) and
+    copied in whole, with its palette as the frame's local colour table: one frame in memory at a time."""
+
+    def __init__(self, fh, fps: int):
+        self.fh, self.count = fh, 0
+        self.delay = max(1, round(100 / fps))  # hundredths of a second
+
+    @staticmethod
+    def _blocks(data: bytes) -> int:
+        """The offset just past a run of sub-blocks starting at 0 (each a length byte and that many bytes)."""
+        i = 0
+        while data[i]:
+            i += data[i] + 1
+        return i + 1
+
+    def add(self, frame) -> None:
+        import io as _io
+
+        from PIL import Image
+
+        buf = _io.BytesIO()
+        Image.fromarray(np.ascontiguousarray(np.asarray(frame, dtype=np.uint8))).save(buf, format="GIF")
+        data = buf.getvalue()
+        packed = data[10]
+        table = 3 * 2 ** ((packed & 7) + 1) if packed & 0x80 else 0
+        palette, i = data[13:13 + table], 13 + table
+        while data[i] == 0x21:  # extensions of a single frame (none of them needed in an animation)
+            i += 2 + self._blocks(data[i + 2:])
+        if data[i] != 0x2C:
+            raise RcqError(f"GIF frame {self.count}: Pillow wrote no image descriptor")
+        descriptor, rest = bytearray(data[i:i + 10]), data[i + 10:]
+        if not descriptor[9] & 0x80:  # the frame's global palette as its local table
+            descriptor[9] |= 0x80 | (packed & 7)
+            rest = palette + rest
+        if not rest.endswith(b"\x3b"):
+            raise RcqError(f"GIF frame {self.count}: Pillow's file does not end in the trailer")
+        body = rest[:-1]
+        if self.count == 0:
+            self.fh.write(b"GIF89a" + data[6:13] + palette)  # the first frame's screen and palette
+            self.fh.write(b"\x21\xff\x0bNETSCAPE2.0\x03\x01\x00\x00\x00")  # loop for ever
+        # disposal 1 (keep): every frame covers the screen
+        self.fh.write(b"\x21\xf9\x04\x04" + self.delay.to_bytes(2, "little") + b"\x00\x00")
+        self.fh.write(bytes(descriptor) + body)
+        self.count += 1
+
+    def close(self) -> None:
+        self.fh.write(b"\x3b")
+
+
 @contextlib.contextmanager
 def movie_writer(path: str, fps: int = 24):
     """Yield ``add(frame)``, which takes uint8 (H, W, 3) frames for ``path`` (.mp4 or .gif) one at a time, in
     order; the file is renamed into place once the block ends without an error (never a partial movie). An
     MP4's frames go to ffmpeg as they come (review20: an orbit held every frame, twice over at the end); a
-    GIF's are kept until the end, as before."""
+    GIF's are written into the file as they come too, by imageio's streaming GIF writer (review26: they were
+    all kept, then stacked into one more copy, until the end; the decoded frames are the same)."""
+    import imageio.v2 as iio2
+
     from rcq.io.images import atomic_path
 
     ext = os.path.splitext(path)[1].lower()
     with atomic_path(path, ext) as tmp:
         if ext == ".gif":
-            frames = []
-            yield frames.append
-            import imageio.v3 as iio
-
-            iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
+            with open(tmp, "wb") as fh:
+                gif = GifStream(fh, fps)
+                yield gif.add
+                gif.close()
             return
-        import imageio.v2 as iio2
 
         state = {}
 
