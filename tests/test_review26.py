@@ -203,3 +203,35 @@ def test_a_gif_turntable_writes_its_frames_as_they_come(tmp_path, monkeypatch):
     with Image.open(out) as im:
         assert (im.n_frames, im.info.get("duration"), im.info.get("loop")) == (12, 40, 0)
 
+
+def test_an_orbits_frames_that_come_before_their_turn_wait_on_disk_not_in_memory(tmp_path, monkeypatch):
+    """``rcq render anatomical.nii -o turn.mp4 --orbit 8 --workers 2`` where the first frame comes back last
+    (its worker compiled the kernel, or was slow): the frames that came before it were held in memory until
+    it came, every one of them in the worst case (here 7 of 8 alive when frame 0 is rendered). Each frame is
+    stored in ``.turn.mp4.frames/`` as it comes anyway: now one that comes early waits there and is read
+    back in its turn: at most one frame alive. (The cluster is this process with the frames in reverse
+    order; the movie is the same as a serial orbit's.)"""
+    import contextlib
+
+    import imageio.v3 as iio
+    import numpy as np
+
+    from rcq.analysis import distribute
+    from rcq.scan import prepare, render_orbit
+
+    class Reversed:
+        def run(self, fn, specs, starting=None):
+            specs = list(specs)
+            for i in reversed(range(len(specs))):
+                yield i, fn(specs[i])
+
+    monkeypatch.setattr(distribute, "executor", lambda *a, **k: contextlib.nullcontext(Reversed()))
+    counts = _count_alive_frames(monkeypatch)
+    prep = prepare(_anatomical(), res=16)
+    res = render_orbit(prep, str(tmp_path / "spread.mp4"), 8, workers=2, keep_frames=False)
+    assert res["kept"] == 0 and len(counts) == 8 and max(counts) <= 1, counts
+    monkeypatch.undo()
+    render_orbit(prep, str(tmp_path / "serial.mp4"), 8, keep_frames=False)
+    spread = iio.imread(str(tmp_path / "spread.mp4"), plugin="FFMPEG")
+    serial = iio.imread(str(tmp_path / "serial.mp4"), plugin="FFMPEG")
+    assert spread.shape[0] == 8 and np.array_equal(spread, serial)

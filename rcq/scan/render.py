@@ -242,15 +242,18 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     dist = max(distance(corners, az, s.elevation, s.fov) for az in angles)  # no zooming during the turn
     looks = [tuple(v.tolist() for v in camera(corners, az, s.elevation, s.fov, dist)) for az in angles]
     frames, seconds = [None] * n, [None] * n
-    pending, written = {}, [0]  # frames come in any order from workers: each encoded once those before it are
+    # Frames come in any order from workers: each is encoded once those before it are. One that comes early
+    # waits in the store (on disk), not in memory (review26: an orbit whose first frame came last held all).
+    pending, written = set(), [0]
     store = FrameStore(out)
 
     def done(k, frame):
         if k is not None:
-            pending[k] = frame
+            pending.add(k)
         while written[0] in pending or written[0] in kept:
             k0 = written[0]
-            add(pending.pop(k0) if k0 in pending else store.read(k0))
+            add(frame if k0 == k else store.read(k0))
+            pending.discard(k0)
             written[0] += 1
 
     where = None if serial else os.path.dirname(os.path.abspath(out))
