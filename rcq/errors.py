@@ -40,6 +40,24 @@ def interruption(exc: BaseException) -> KeyboardInterrupt | None:
     return None
 
 
+def no_space(exc: BaseException) -> bool:
+    """Whether ``exc`` (or its chain) is a full disk or an exceeded quota: an OSError's errno, or the words
+    of a writer that wraps it (OpenEXR: 'Failed to write pixel data to image file "...". No space left on
+    device.', naming rcq's temporary file)."""
+    import errno
+
+    seen, visited = exc, set()
+    while seen is not None and id(seen) not in visited:
+        if isinstance(seen, OSError) and seen.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        if isinstance(seen, Exception) and any(w in str(seen) for w in ("No space left on device",
+                                                                         "Disk quota exceeded")):
+            return True
+        visited.add(id(seen))
+        seen = seen.__cause__ or seen.__context__
+    return False
+
+
 def read_json(path: str, what: str):
     """The JSON value in the file ``path``; a missing file or invalid JSON raises an
     :class:`OptionError` that starts with ``what`` (the parameter, e.g. ``"preset file"``)

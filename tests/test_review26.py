@@ -235,3 +235,57 @@ def test_an_orbits_frames_that_come_before_their_turn_wait_on_disk_not_in_memory
     spread = iio.imread(str(tmp_path / "spread.mp4"), plugin="FFMPEG")
     serial = iio.imread(str(tmp_path / "serial.mp4"), plugin="FFMPEG")
     assert spread.shape[0] == 8 and np.array_equal(spread, serial)
+
+
+def test_a_full_disk_says_what_is_stored_and_that_the_rerun_resumes(tmp_path, monkeypatch, capsys):
+    """``rcq sweep iso --param samples_per_voxel=1,2,4,8,16,32 -D res=64 -o full/sweep`` on a disk that fills
+    up (a 300 KB tmpfs, measured): before, ``rcq: error: Failed to write pixel data to image file
+    ".../.rcq-ieuqrn2r.exr". No space left on device.`` (OpenEXR's words, naming rcq's temporary file, and
+    nothing of what was kept), and ``[Errno 28] No space left on device`` from a turntable's frames. Now
+    ``rcq: error: sweep: no space left on the device of 'full/sweep': 4 of 6 renders stored (nothing half
+    written); free some space and run the same command again to resume``, and the same for ``--orbit``'s
+    frames (5 of 40 there) and the study's sections; the rerun keeps them. Here the writes fail as they did."""
+    import errno
+    import os
+
+    import rcq.scan.render as rs
+    import rcq.scenes
+    from rcq import cli
+    from rcq.io import images
+
+    real_exr, calls = images.write_exr, []
+
+    def exr_fills_the_disk(path, img, *a, **k):
+        calls.append(path)
+        if len(calls) == 3:
+            raise RuntimeError(f'Failed to write pixel data to image file "{os.path.dirname(path)}/.rcq-ieuq.exr". '
+                               "No space left on device.")
+        return real_exr(path, img, *a, **k)
+
+    monkeypatch.setattr(images, "write_exr", exr_fills_the_disk)
+    out = tmp_path / "sweep"
+    args = ["sweep", rcq.scenes.path("iso.xml"), "--param", "samples_per_voxel=1,2,4", "-D", "res=16", "--spp", "1",
+            "-q", "-o", str(out)]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rcq: error: sweep: no space left on the device of") and "2 of 3 renders stored" in err, err
+    assert "run the same command again" in err and not [n for n in os.listdir(out) if n.startswith(".rcq-")]
+    monkeypatch.setattr(images, "write_exr", real_exr)
+    assert cli.main(args[:-2] + ["-o", str(out)]) == 0
+
+    real_put, puts = rs.FrameStore.put, []
+
+    def put_fills_the_disk(self, k, frame, took):
+        puts.append(k)
+        if len(puts) == 3:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_put(self, k, frame, took)
+
+    monkeypatch.setattr(rs.FrameStore, "put", put_fills_the_disk)
+    turn = ["render", _anatomical(), "--orbit", "4", "--res", "16", "-q", "-o", str(tmp_path / "turn.gif")]
+    assert cli.main(turn) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rcq: error: --orbit: no space left") and "2 of 4 frames stored" in err, err
+    monkeypatch.setattr(rs.FrameStore, "put", real_put)
+    assert cli.main(turn[:-1] + [str(tmp_path / "turn.gif")]) == 0
+    assert "2 frames kept from an earlier run" in capsys.readouterr().out

@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from rcq import scenes
-from rcq.errors import Interrupted, OptionError, SceneError, interruption
+from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, no_space
 from rcq.io import images as io
 from rcq.io.scene import load_scene, render
 
@@ -589,7 +589,11 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
 
     try:
         _run_sections(study, pending, store, quick, workers, scheduler, out_dir)
-    except BaseException as exc:  # Ctrl-C: say what is stored (a rerun keeps it)
+    except BaseException as exc:  # Ctrl-C, a full disk: say what is stored (a rerun keeps it)
+        if no_space(exc):
+            raise RcqError(f"study: no space left on the device of {out_dir!r}: {len(done)} of {len(SECTIONS)} "
+                           "sections stored; free some space and run the same command again to resume (those "
+                           "stored are kept)") from None
         if interruption(exc) is None:
             raise
         raise Interrupted(f"{len(done)} of {len(SECTIONS)} sections stored in {ckpt_dir}; the page is written once "

@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcq.analysis.provenance import differences, digest, render_key
-from rcq.errors import Interrupted, OptionError, interruption
+from rcq.errors import Interrupted, OptionError, RcqError, interruption, no_space
 from rcq.io import images as io
 from rcq.io.scene import check_scene, load_scene_with, render, scene_defaults
 from rcq.options import BY_NAME
@@ -586,7 +586,12 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     bar.update(1)
                     progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed"
                              f"{time_left(elapsed, n, len(combos))}")
-    except BaseException as exc:  # Ctrl-C: say what is stored (a rerun keeps it)
+    except BaseException as exc:  # Ctrl-C, a full disk: say what is stored (a rerun keeps it)
+        if no_space(exc):
+            done = sum(r is not None for r in records)
+            raise RcqError(f"sweep: no space left on the device of {out_dir!r}: {done} of {len(combos)} renders "
+                           "stored (nothing half written); free some space and run the same command again to "
+                           "resume (those stored are kept)") from None
         if interruption(exc) is None:
             raise
         done = sum(r is not None for r in records)
@@ -607,6 +612,10 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
 
         contact_sheet(result, thumbs, os.path.join(out_dir, "contact_sheet.png"), diffs=diffs)
     except BaseException as exc:
+        if no_space(exc):
+            raise RcqError(f"sweep: no space left on the device of {out_dir!r}: all {len(combos)} renders are "
+                           "stored, the differences, tables and contact sheet not all written; free some space and "
+                           "run the same command again to write them (every render is kept)") from None
         if interruption(exc) is None:
             raise
         raise Interrupted(f"all {len(combos)} renders are stored in {out_dir}, the differences, tables and contact "

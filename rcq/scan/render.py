@@ -291,9 +291,13 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
                         made = sum(1 for t in seconds if t is not None) - len(kept)
                         progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s"
                                  f"{time_left(time.perf_counter() - t0, made, len(todo))}")
-        except BaseException as exc:  # Ctrl-C: the frames made are kept for a rerun
-            from rcq.errors import Interrupted, interruption
+        except BaseException as exc:  # Ctrl-C, a full disk: the frames made are kept for a rerun
+            from rcq.errors import Interrupted, interruption, no_space
 
+            if no_space(exc):
+                raise RcqError(f"--orbit: no space left on the device of {store.folder!r}: {store.count()} of {n} "
+                               "frames stored (the movie is written once all are done); free some space and run "
+                               "the same command again to resume (those stored are kept)") from None
             if interruption(exc) is None:
                 raise
             raise Interrupted(f"{store.count()} of {n} frames stored in {store.folder}; the movie is written once "
