@@ -289,3 +289,20 @@ def test_a_full_disk_says_what_is_stored_and_that_the_rerun_resumes(tmp_path, mo
     monkeypatch.setattr(rs.FrameStore, "put", real_put)
     assert cli.main(turn[:-1] + [str(tmp_path / "turn.gif")]) == 0
     assert "2 frames kept from an earlier run" in capsys.readouterr().out
+
+
+def test_progress_lines_reach_a_log_file_as_they_are_said_while_a_bar_is_drawn(tmp_path, monkeypatch):
+    """``rcq sweep iso --param f=1,2,4,8 -o out > sweep.log`` from a terminal (stderr a terminal: the bar is
+    drawn there, and the lines go through tqdm's write to the log), then ``tail -f sweep.log`` in another:
+    tqdm's write does not flush and a file's stdout is block-buffered, so the log stayed empty until 8 KB of
+    lines or the end of the sweep (measured: 0 bytes after the first line was said; now the line)."""
+    import sys
+
+    from rcq.analysis import progress
+
+    log = tmp_path / "sweep.log"
+    with open(log, "w", encoding="utf-8") as fh:  # buffered, as Python opens a redirected stdout
+        monkeypatch.setattr(sys, "stdout", fh)
+        monkeypatch.setattr(progress, "_enabled", True)
+        progress.say("[1/4] f-1: 0.021 s (first 0.126 s); 1 s elapsed, about 3 s left")
+        assert log.read_text() == "[1/4] f-1: 0.021 s (first 0.126 s); 1 s elapsed, about 3 s left\n"

@@ -87,10 +87,13 @@ def counting(desc: str, total: int | None = None):
 
 
 def say(line: str) -> None:
-    """Print a line on stdout without breaking a bar on stderr."""
+    """Print a line on stdout without breaking a bar on stderr; flushed, so that a log (``rcq sweep ... >
+    sweep.log`` from a terminal, whose stderr draws the bar) has each line as it is said (review26: tqdm's
+    write does not flush, and a file's stdout is block-buffered: the log stayed empty until 8 KB or the end)."""
     if _enabled:
         from tqdm import tqdm
 
         tqdm.write(line, file=sys.stdout)
+        sys.stdout.flush()
     else:
         print(line, flush=True)
