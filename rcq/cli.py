@@ -1,7 +1,7 @@
 """The ``rcq`` command line: ``rcq render|scene|sweep|compare|precision|bits|study|scenes|fit ...``.
 
 Exit status: 0 on success, 2 on an error (bad input or usage), 1 when
-``compare`` finds raycast and volpath disagree, 130 on an interrupt.
+``compare`` finds raycast and volpath disagree, 130 on an interrupt, 143 on SIGTERM.
 
 The only module that parses command lines. Errors are printed as one line
 ``rcq: error: ...`` (usage errors included) and give exit status 2; a
@@ -97,11 +97,41 @@ def _interruption(exc: BaseException):
     return None
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, a batch system's time limit), taken as Ctrl-C is: what is stored is said, temporary
+    files go (review26: the process died at once, leaving half-written temporary files and no word)."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _say_interrupted(exc: BaseException) -> int:
-    """``rcq: interrupted``, with what was kept where the command says (:class:`rcq.errors.Interrupted`)."""
+    """``rcq: interrupted``, with what was kept where the command says (:class:`rcq.errors.Interrupted`);
+    ``rcq: terminated`` and 143 (128 + SIGTERM) for a SIGTERM."""
     note = str(exc).strip()
-    print(f"rcq: interrupted{': ' + note if note else ''}", file=sys.stderr)
-    return 130
+    seen, visited, terminated = exc, set(), False
+    while seen is not None and id(seen) not in visited:
+        terminated |= isinstance(seen, _Terminated)
+        visited.add(id(seen))
+        seen = seen.__cause__ or seen.__context__
+    print(f"rcq: {'terminated' if terminated else 'interrupted'}{': ' + note if note else ''}", file=sys.stderr)
+    return 143 if terminated else 130
 
 
 def _bundled_name(arg: str) -> bool:
@@ -739,7 +769,7 @@ def main(argv=None) -> int:
                 raise OptionError(not_utf8(arg, "argument"))
         import warnings
 
-        with warnings.catch_warnings(), _threads_kept():  # both restored after the command
+        with warnings.catch_warnings(), _threads_kept(), _sigterm_as_interrupt():  # all restored after the command
             warnings.showwarning = lambda message, *_, **__: _warn(str(message))  # as lines of rcq's own
             return args.func(args)
     except SystemExit:

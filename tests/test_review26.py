@@ -306,3 +306,34 @@ def test_progress_lines_reach_a_log_file_as_they_are_said_while_a_bar_is_drawn(t
         monkeypatch.setattr(progress, "_enabled", True)
         progress.say("[1/4] f-1: 0.021 s (first 0.126 s); 1 s elapsed, about 3 s left")
         assert log.read_text() == "[1/4] f-1: 0.021 s (first 0.126 s); 1 s elapsed, about 3 s left\n"
+
+
+def test_sigterm_stops_a_sweep_as_ctrl_c_does(tmp_path):
+    """``rcq sweep iso --param samples_per_voxel=... -o out`` in a batch job whose time limit is reached (Slurm
+    sends SIGTERM, as ``kill`` does): before, the process died at once (exit -15), without a word of what was
+    stored, and a render being written left its temporary ``.rcq-*.exr`` in the folder. Now it stops as Ctrl-C does:
+    ``rcq: terminated: N of 12 renders stored in out ...: run the same command again to resume``, exit 143
+    (128 + 15), no temporary file left; the rerun keeps what was stored."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    import rcq.scenes
+
+    values = ",".join(f"{0.5 + i / 8:g}" for i in range(12))
+    cmd = [sys.executable, "-m", "rcq", "sweep", rcq.scenes.path("iso.xml"), "--param",
+           f"samples_per_voxel={values}", "-D", "res=16", "--spp", "1", "-o", str(tmp_path / "out")]
+    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = p.stdout.readline()
+    assert first.startswith("[1/12]"), (first, p.stderr.read() if p.poll() is not None else "")
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 143, (p.returncode, err)
+    assert err.startswith("rcq: terminated: ") and "of 12 renders stored" in err and "resume" in err, err
+    left = os.listdir(tmp_path / "out")
+    assert not [n for n in left if n.startswith(".rcq-")], left
+    stored = sum(n.endswith(".json") and n.startswith("samples_per_voxel-") for n in left)
+    again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert again.stdout.count("done before, kept") == stored >= 1
