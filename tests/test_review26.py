@@ -337,3 +337,30 @@ def test_sigterm_stops_a_sweep_as_ctrl_c_does(tmp_path):
     again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
     assert again.stdout.count("done before, kept") == stored >= 1
+
+
+def test_a_resumed_sweeps_time_left_is_at_the_pace_of_its_renders_not_of_its_kept_images(tmp_path, monkeypatch):
+    """``rcq sweep iso --param samples_per_voxel=1,2 -o out``, then the same with ``=1,2,4,8``: the first two
+    are kept (instantly), the last two rendered. Before, the time left was the elapsed time over every line
+    so far, kept ones included: after [3/4] (one render, two kept) it counted 3 done, 1 to go (a resumed
+    sweep of 100 kept said "about 10 s left" after its first render of 10 s, with 100 to go: 1000 s), and a
+    kept line before any render said "about 0 s left". Now the pace is this run's renders: after [3/4]
+    1 rendered, 1 to go; kept lines before any render give no estimate."""
+    import rcq.scenes
+    from rcq.analysis import sweep
+
+    scene, out, lines = rcq.scenes.path("iso.xml"), str(tmp_path / "out"), []
+    kw = {"defines": {"res": "16"}, "spp": 1, "progress": lines.append}
+    sweep.run_sweep(scene, [("samples_per_voxel", ["1", "2"])], out, **kw)
+    calls, real = [], sweep.time_left
+
+    def recording(elapsed, done, total):
+        calls.append((done, total))
+        return real(elapsed, done, total)
+
+    monkeypatch.setattr(sweep, "time_left", recording)
+    lines.clear()
+    sweep.run_sweep(scene, [("samples_per_voxel", ["1", "2", "4", "8"])], out, **kw)
+    assert calls == [(0, 3), (0, 2), (1, 2), (2, 2)], calls
+    said = [line for line in lines if line.startswith("[")]
+    assert "left" not in said[0] and "left" not in said[1], said

@@ -545,7 +545,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         f" (stored reference re-rendered: {', '.join(differences(old_ref.get('key'), out['key']))} " \
                         "changed)"
                     progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}")
-            t_start = time.perf_counter()
+            t_start, rendered = time.perf_counter(), 0  # rendered by this run: the pace of the rest (not the kept)
             with bars.bar(len(combos), "sweep") as bar:
                 starting = lambda i: bar.set_postfix_str(config_name(configs[i]))  # noqa: E731
                 for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
@@ -560,6 +560,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         record = records[i] = dict(old, kept=True)  # its image and times: an earlier run's
                         state = "done before, kept"
                     else:
+                        rendered += 1
                         first, warm = out["first"], out["warm"]
                         io.write_exr(exr, img)
                         io.write_png(os.path.join(out_dir, name + ".png"), img)
@@ -584,8 +585,10 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     del img, out
                     elapsed = time.perf_counter() - t_start
                     bar.update(1)
+                    # the time left at this run's pace of renders (review26: kept images counted as renders, a
+                    # resumed sweep of 100 kept said "about 10 s left" after its first render of 10 s, of 100)
                     progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed"
-                             f"{time_left(elapsed, n, len(combos))}")
+                             f"{time_left(elapsed, rendered, rendered + len(combos) - n)}")
     except BaseException as exc:  # Ctrl-C, a full disk: say what is stored (a rerun keeps it)
         if no_space(exc):
             done = sum(r is not None for r in records)
