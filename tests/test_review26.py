@@ -364,3 +364,29 @@ def test_a_resumed_sweeps_time_left_is_at_the_pace_of_its_renders_not_of_its_kep
     assert calls == [(0, 3), (0, 2), (1, 2), (2, 2)], calls
     said = [line for line in lines if line.startswith("[")]
     assert "left" not in said[0] and "left" not in said[1], said
+
+
+def test_a_sweep_into_a_study_folder_is_refused_as_a_study_and_fresh_does_not_remove_its_results(tmp_path):
+    """``rcq study -o out`` and then ``rcq sweep iso --param samples_per_voxel=1,2 -o out`` (one folder for a
+    project's runs): before, the sweep said ``'out' holds a sweep of (an unrecorded scene) ...; choose another
+    folder or pass --fresh to replace it``, and with ``--fresh`` it removed the study's results.json and
+    wrote its images among the study's figures. Now: ``sweep: 'out' holds an rcq study (its .sections/ and
+    results.json), not a sweep ...; choose another folder``, with or without ``--fresh``, nothing touched (as
+    the study refuses a sweep's folder)."""
+    import json
+
+    import pytest
+
+    import rcq.scenes
+    from rcq.analysis.sweep import run_sweep
+    from rcq.errors import OptionError
+
+    out = tmp_path / "out"
+    (out / ".sections").mkdir(parents=True)
+    (out / "results.json").write_text(json.dumps({"quick": True, "sections": {}, "claims": []}))
+    for fresh in (False, True):
+        with pytest.raises(OptionError, match="holds an rcq study") as err:
+            run_sweep(rcq.scenes.path("iso.xml"), [("samples_per_voxel", ["1", "2"])], str(out),
+                      defines={"res": "16"}, spp=1, fresh=fresh, progress=lambda line: None)
+        assert "choose another folder" in str(err.value)
+        assert sorted(p.name for p in out.iterdir()) == [".sections", "results.json"]

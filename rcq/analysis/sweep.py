@@ -331,6 +331,9 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
     """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it."""
     here = os.path.realpath(scene_path)
     manifest = os.path.join(out_dir, MANIFEST)
+    if os.path.isdir(os.path.join(out_dir, ".sections")):  # rcq study's (its checkpoints); --fresh is no remedy
+        raise OptionError(f"sweep: {out_dir!r} holds an rcq study (its .sections/ and results.json), not a sweep: "
+                          "the sweep would overwrite its results.json (and --fresh remove it); choose another folder")
     if os.path.isdir(out_dir):
         held = None
         if os.path.isfile(manifest):
