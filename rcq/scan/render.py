@@ -7,8 +7,8 @@ scene in a temporary folder, renders it and writes the image (by the
 output's extension); :func:`render_orbit` renders N views around the
 volume, changing only the camera's ``to_world`` between frames (an opaque
 parameter of the compiled kernel, so the kernel is traced once), and writes
-them as an MP4 or a GIF with imageio (ffmpeg for MP4, from the
-imageio-ffmpeg wheel).
+them as they come, as an MP4 (imageio with ffmpeg, from the imageio-ffmpeg
+wheel) or a GIF (:class:`GifStream`, each frame coded by Pillow).
 """
 
 from __future__ import annotations
