@@ -390,3 +390,29 @@ def test_a_sweep_into_a_study_folder_is_refused_as_a_study_and_fresh_does_not_re
                       defines={"res": "16"}, spp=1, fresh=fresh, progress=lambda line: None)
         assert "choose another folder" in str(err.value)
         assert sorted(p.name for p in out.iterdir()) == [".sections", "results.json"]
+
+
+def test_a_full_disk_as_the_turntable_is_finished_says_its_frames_are_kept(tmp_path, monkeypatch, capsys):
+    """``rcq render anatomical.nii --orbit 4 -o turn.gif`` whose disk fills as the movie is finished (its last
+    bytes written, the file closed): before, ``rcq: error: [Errno 28] No space left on device``, nothing of
+    the 4 frames stored in ``.turn.gif.frames/``. Now: ``--orbit: no space left on the device of '...' writing
+    turn.gif: 4 of 4 frames are stored in ...; free some space and run the same command again to write it``;
+    the rerun renders none."""
+    import errno
+
+    import rcq.scan.render as rs
+    from rcq import cli
+
+    real_close = rs.GifStream.close
+
+    def close_fills_the_disk(self):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(rs.GifStream, "close", close_fills_the_disk)
+    turn = ["render", _anatomical(), "--orbit", "4", "--res", "16", "-q", "-o", str(tmp_path / "turn.gif")]
+    assert cli.main(turn) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rcq: error: --orbit: no space left") and "4 of 4 frames are stored" in err, err
+    assert not (tmp_path / "turn.gif").exists()
+    monkeypatch.setattr(rs.GifStream, "close", real_close)
+    assert cli.main(turn) == 0 and "4 frames kept from an earlier run" in capsys.readouterr().out

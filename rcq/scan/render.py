@@ -257,7 +257,8 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             written[0] += 1
 
     where = None if serial else os.path.dirname(os.path.abspath(out))
-    with tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp, movie_writer(out, fps) as add:
+    with _movie_kept(out, n, store), tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp, \
+            movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
         kept = store.open(_orbit_key(xml, raycast, s.spp, looks), n, progress)
         for k in sorted(kept):
@@ -305,6 +306,29 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     store.remove()  # the movie is in place
     return {"frames": n, "seconds": seconds, "output": out, "images": frames, "azimuths": angles,
             "distance": dist, "kept": len(kept)}
+
+
+@contextlib.contextmanager
+def _movie_kept(out: str, n: int, store) -> None:
+    """A full disk or Ctrl-C while the movie is finished (its last frames encoded, the file closed and renamed
+    into place) says that the frames are stored and the same command writes it (review26: ``[Errno 28] No
+    space left on device``, or a bare ``rcq: interrupted``); what the render loop said already passes."""
+    from rcq.errors import Interrupted, interruption, no_space
+
+    try:
+        yield
+    except (RcqError, Interrupted):
+        raise
+    except BaseException as exc:
+        if no_space(exc):
+            raise RcqError(f"--orbit: no space left on the device of {os.path.dirname(os.path.abspath(out))!r} "
+                           f"writing {os.path.basename(out)}: {store.count()} of {n} frames are stored in "
+                           f"{store.folder}; free some space and run the same command again to write it (the "
+                           "frames are kept)") from None
+        if interruption(exc) is None:
+            raise
+        raise Interrupted(f"{store.count()} of {n} frames stored in {store.folder}, the movie not written: run the "
+                          "same command again to write it (the frames are kept)") from exc
 
 
 def _orbit_key(xml: str, raycast: dict | None, spp: int, looks) -> dict:
