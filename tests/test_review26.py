@@ -416,3 +416,38 @@ def test_a_full_disk_as_the_turntable_is_finished_says_its_frames_are_kept(tmp_p
     assert not (tmp_path / "turn.gif").exists()
     monkeypatch.setattr(rs.GifStream, "close", real_close)
     assert cli.main(turn) == 0 and "4 frames kept from an earlier run" in capsys.readouterr().out
+
+
+def test_a_scene_edited_during_its_sweep_stops_the_sweep_instead_of_mixing_two_scenes(tmp_path):
+    """A user's long ``rcq sweep mine.xml --param samples_per_voxel=1,2,4 -o out`` while they edit
+    ``mine.xml`` for the next experiment (here: the TF window moved after the first render). Before, the
+    renders after the edit were of the edited scene (the loaded scene is kept by the file's size and time,
+    so it was loaded again), beside those of the earlier one in one table and contact sheet, without a
+    word. Now the sweep stops: ``'mine.xml' changed while the command ran ...: run the command again to
+    resume``; the rerun keeps nothing of the earlier content (its keys differ) and renders all 3 again."""
+    import os
+
+    import pytest
+
+    import rcq.scenes
+    from rcq.analysis.sweep import run_sweep
+    from rcq.errors import SceneError
+
+    bundled = rcq.scenes.path("iso.xml")
+    data = os.path.join(os.path.dirname(bundled), "data", "iso.vol")
+    text = open(bundled, encoding="utf-8").read().replace('value="data/iso.vol"', f'value="{data}"')
+    mine = tmp_path / "mine.xml"
+    mine.write_text(text)
+    out, edited = tmp_path / "out", []
+
+    def edit_after_the_first(line):
+        if line.startswith("[1/3]") and not edited:
+            mine.write_text(text.replace('name="lo" value="49.5"', 'name="lo" value="40.5"'))
+            edited.append(line)
+
+    params = [("samples_per_voxel", ["1", "2", "4"])]
+    with pytest.raises(SceneError, match="changed while the command ran"):
+        run_sweep(str(mine), params, str(out), defines={"res": "16"}, spp=1, progress=edit_after_the_first)
+    lines = []
+    res = run_sweep(str(mine), params, str(out), defines={"res": "16"}, spp=1, progress=lines.append)
+    assert [r["kept"] for r in res.records] == [False] * 3, lines

@@ -121,6 +121,10 @@ def check_file(path: str, sha256: str | None) -> None:
     if sha256 is None:
         return
     here = file_digest(path)
+    if here != sha256 and STATE["setup"] is None:  # this process is the command's own (no worker)
+        raise SceneError(f"{path!r} changed while the command ran (its content is not what it was at the start): "
+                         "the renders so far are of its earlier content; run the command again to resume (those "
+                         "are rendered again)")
     if here != sha256:
         import socket
 

@@ -490,6 +490,10 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     if not params:
         raise OptionError("sweep: give at least one --param name=v1,v2,...")
     distribute.check_flags(workers, scheduler)
+    # A worker checks it reads the client's scene file (paths and digests travel, not volume data); this
+    # process, that the file is not edited during the sweep (review26: the images after an edit were of the
+    # new scene, beside those of the old in one sheet)
+    sha = file_digest(scene_path)  # the scene as it was at the start (before it is checked)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     serial = workers is None and not scheduler
     try:  # in this process, the scenes checked are the ones rendered
@@ -504,8 +508,6 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     result = SweepResult(params)
     result.scene = os.path.realpath(scene_path)
     result.reference = dict(reference) if reference else None
-    # A worker checks it reads the client's scene file (paths and digests travel, not volume data).
-    sha = None if workers is None and not scheduler else file_digest(scene_path)
 
     def spec(config: dict, old_key=None) -> dict:
         scene_defs, opts = _split(config, defines)
