@@ -451,3 +451,39 @@ def test_a_scene_edited_during_its_sweep_stops_the_sweep_instead_of_mixing_two_s
     lines = []
     res = run_sweep(str(mine), params, str(out), defines={"res": "16"}, spp=1, progress=lines.append)
     assert [r["kept"] for r in res.records] == [False] * 3, lines
+
+
+def test_setting_an_earlier_sweep_aside_cut_short_leaves_nothing_behind_on_the_next_run(tmp_path, monkeypatch):
+    """A narrower sweep into a folder of a wider one, interrupted (Ctrl-C) while the earlier images are moved
+    into ``earlier/``: had a record gone first, its image would stay in ``out`` with no record, which no run
+    attributes to a sweep (an EXR among this sweep's, for ever). The images go first, the record last: the
+    next run finds the record and moves the rest; ``out`` holds this sweep's image alone."""
+    import os
+
+    import pytest
+
+    import rcq.scenes
+    from rcq.analysis import sweep
+
+    scene, out = rcq.scenes.path("iso.xml"), tmp_path / "out"
+    kw = {"defines": {"res": "16"}, "spp": 1, "progress": lambda line: None}
+    sweep.run_sweep(scene, [("samples_per_voxel", ["1", "2"])], str(out), **kw)
+    real, moves = os.replace, []
+
+    def cut(a, b):
+        if ".rcq-" not in os.path.basename(a):  # a move, not an atomic write's rename
+            moves.append(a)
+            if len(moves) == 2:
+                raise KeyboardInterrupt
+        return real(a, b)
+
+    monkeypatch.setattr(sweep.os, "replace", cut)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sweep(scene, [("samples_per_voxel", ["1"])], str(out), **kw)
+    monkeypatch.setattr(sweep.os, "replace", real)
+    sweep.run_sweep(scene, [("samples_per_voxel", ["1"])], str(out), **kw)
+    assert sorted(p.name for p in out.iterdir() if p.suffix in (".exr", ".png") and p.name != "contact_sheet.png") \
+        == ["samples_per_voxel-1.exr", "samples_per_voxel-1.png"]
+    assert sorted(p.name for p in (out / "earlier").iterdir() if "samples_per_voxel-2" in p.name) == [
+        "diff_samples_per_voxel-2.png", "samples_per_voxel-2.exr", "samples_per_voxel-2.json",
+        "samples_per_voxel-2.png"]

@@ -404,7 +404,8 @@ def _tidy(out_dir: str, configs: list[dict], params, reference, progress) -> Non
         renamed += 1
     names = set(os.listdir(out_dir))
     moved = sorted(stem for stem in stored if stem not in wanted)
-    files = [m for stem in moved for m in (stem + ".json", stem + ".exr", stem + ".png", "diff_" + stem + ".png")]
+    # each record moved after its images: a move cut short leaves the record, found and moved on the next run
+    files = [m for stem in moved for m in (stem + ".exr", stem + ".png", "diff_" + stem + ".png", stem + ".json")]
     if not reference:
         files += ["reference.json", "reference.exr", "reference.png"]
     tables = _read_record(os.path.join(out_dir, "results.json"), need=("params",))
