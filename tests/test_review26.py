@@ -487,3 +487,27 @@ def test_setting_an_earlier_sweep_aside_cut_short_leaves_nothing_behind_on_the_n
     assert sorted(p.name for p in (out / "earlier").iterdir() if "samples_per_voxel-2" in p.name) == [
         "diff_samples_per_voxel-2.png", "samples_per_voxel-2.exr", "samples_per_voxel-2.json",
         "samples_per_voxel-2.png"]
+
+
+def test_a_compare_that_stops_leaves_no_bar_open_to_silence_the_next(tmp_path, monkeypatch):
+    """In a notebook: ``run_compare(absorb, ...)`` interrupted (Ctrl-C) after its bar opened, then a sweep.
+    Before, the compare's bar stayed counted as open (it was closed only at the compare's end), and a bar
+    opened while another is open stays silent: every later bar of the session drew nothing (a likely cause
+    of tests/test_progress.py failing after other tests in one process, seen once, not traced). Now the bar
+    is closed on the way out: none open, the next bar draws."""
+    import pytest
+
+    import rcq.scenes
+    from rcq.analysis import compare, progress
+
+    def stopped(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(compare, "render_batches", stopped)
+    monkeypatch.setattr(progress, "_enabled", True)
+    with pytest.raises(KeyboardInterrupt):
+        compare.run_compare(rcq.scenes.path("absorb.xml"), str(tmp_path / "c"), res=8, quick=True,
+                            progress=lambda line: None)
+    assert progress._open == 0
+    with progress.bar(2, "next") as b:
+        assert not b._tqdm.disable

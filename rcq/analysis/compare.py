@@ -231,7 +231,9 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     "samples_per_voxel": 4.0}`` to show that the check catches a wrong one.
     The files land in ``out_dir`` together at the end (:func:`rcq.io.images.staged`): an interrupted
     compare leaves an earlier one's files there whole."""
-    with io.staged(out_dir) as put:
+    from rcq.analysis import progress as bars
+
+    with io.staged(out_dir) as put, bars.closing():
         return _compare(scene_path, put, res=res, quick=quick, defines=defines, raycast_options=raycast_options,
                         progress=progress)
 

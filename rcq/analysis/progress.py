@@ -16,6 +16,7 @@ import sys
 
 _enabled = False
 _open = 0
+_bars: list = []  # the open bars, in the order they were opened
 
 
 def configure(enabled: bool) -> None:
@@ -41,6 +42,7 @@ class _Bar:
         self._tqdm = tqdm(total=total, desc=desc, unit=unit, disable=not _enabled or _open > 0, file=sys.stderr,
                           leave=False, **width)
         _open += 1
+        _bars.append(self)
         self._closed = False
 
     def update(self, n: int = 1) -> None:
@@ -58,6 +60,8 @@ class _Bar:
         if not self._closed:
             self._closed = True
             _open -= 1
+            if self in _bars:
+                _bars.remove(self)
             self._tqdm.close()
 
     def __enter__(self):
@@ -65,6 +69,18 @@ class _Bar:
 
     def __exit__(self, *exc):
         self.close()
+
+
+@contextlib.contextmanager
+def closing():
+    """Close, on the way out (an error, Ctrl-C), every bar opened inside and left open (review26: a compare
+    that stopped left its bar counted as open, and every later bar of the Python session stayed silent)."""
+    before = len(_bars)
+    try:
+        yield
+    finally:
+        for b in list(_bars[before:]):
+            b.close()
 
 
 def bar(total: int | None, desc: str, unit: str = "render") -> _Bar:
