@@ -34,12 +34,16 @@ combination whose EXR is present and whose record's key equals the key of
 what would be rendered now is kept, so an interrupted sweep resumes; any
 other is rendered again, and the progress line says what changed. A folder
 that holds another scene's sweep is refused (``fresh=True``, ``--fresh``,
-replaces it). Every combination is loaded and checked (names, values,
+replaces it). A stored image of the same combination under another order of
+the parameters is renamed and kept by the same rule; an earlier sweep's
+images of other combinations, and its tables, are moved into ``earlier/``
+(:func:`_tidy`). Every combination is loaded and checked (names, values,
 sample count, film size) before the folder is touched.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import itertools
 import json
@@ -51,7 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcq.analysis.provenance import differences, digest, render_key
-from rcq.errors import Interrupted, OptionError, interruption
+from rcq.errors import Interrupted, OptionError, RcqError, interruption, no_space
 from rcq.io import images as io
 from rcq.io.scene import check_scene, load_scene_with, render, scene_defaults
 from rcq.options import BY_NAME
@@ -142,16 +146,22 @@ def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = N
         renderer = getattr(scene.integrator(), "renderer", None)
         return scene, renderer, None if renderer is None else renderer.options
 
-    from rcq.io.scene import scene_files
-
-    # Kept while the scene file and every file it loads are unchanged (a long-lived worker sees edits).
-    files = distribute.stamp([scene_path, *scene_files(scene_path, scene_defs)])
-    scene, renderer, loaded = distribute.cached(("sweep", files, tuple(sorted(scene_defs.items()))), load)
+    scene, renderer, loaded = distribute.cached(_cache_key(scene_path, scene_defs), load)
     if opts and renderer is None:
         raise _not_raycast(opts, scene)
     if renderer is not None:
         renderer.options = loaded.with_(**opts) if opts else loaded
     return scene
+
+
+def _cache_key(scene_path: str, scene_defs: dict) -> tuple:
+    """What a loaded scene is kept by in this process (:func:`rcq.analysis.distribute.cached`): the scene file
+    and every file it loads, unchanged (a long-lived worker sees edits), and its defines."""
+    from rcq.analysis import distribute
+    from rcq.io.scene import scene_files
+
+    files = distribute.stamp([scene_path, *scene_files(scene_path, scene_defs)])
+    return ("sweep", files, tuple(sorted(scene_defs.items())))
 
 
 def render_combination(spec: dict) -> dict:
@@ -179,10 +189,13 @@ def _check_names(scene_path: str, names) -> None:
                           f"options: {', '.join(sorted(OPTION_NAMES))})")
 
 
-def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None) -> dict:
+def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None, keep: bool = False) -> dict:
     """Load and check every combination (and the reference) without rendering: a bad name or value,
     a zero sample count or film size fails here, before any file is written. Returns the pixels the medium
-    covers (:func:`rcq.analysis.compare.medium_pixels`) by the scene's defines (sorted items)."""
+    covers (:func:`rcq.analysis.compare.medium_pixels`) by the scene's defines (sorted items). ``keep``
+    (a sweep rendered in this process): the scenes the renders need first (the reference's, then the
+    combinations' in order, :data:`~rcq.analysis.distribute.SCENES_KEPT` of them) stay loaded for them
+    (review26: every scene was loaded twice, to check and to render)."""
     _check_names(scene_path, [n for n, _ in params] + list(reference or {}))
     names = [n for n, _ in params]
     twice = sorted({n for n in names if names.count(n) > 1})
@@ -221,6 +234,13 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
     if reference:
         configs.append(dict(reference))
     seen = []  # (defines, renderer or None, film size) of each distinct scene
+    from rcq.analysis import distribute
+
+    first = []  # the defines of the scenes rendered first (the reference's first), kept loaded where ``keep``
+    for config in ([configs[-1]] if reference else []) + configs:
+        d = _split(config, defines)[0]
+        if keep and d not in first and len(first) < distribute.SCENES_KEPT:
+            first.append(d)
     masks = {}  # the pixels the medium covers, by the scene's defines
     sizes = []  # the film size of each config (the reference's last)
     loads = len({tuple(sorted(_split(c, defines)[0].items())) for c in configs})
@@ -244,6 +264,9 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
 
                 masks[_defs_key(scene_defs)] = medium_pixels(scene)
             seen.append((scene_defs, renderer, size))
+            if scene_defs in first:  # as _scene loads it: the renderer's options those of the XML
+                loaded = (scene, renderer, None if renderer is None else renderer.options)
+                distribute.cached(_cache_key(scene_path, scene_defs), lambda loaded=loaded: loaded)
             del scene
         sizes.append(size)
         if opts:
@@ -308,6 +331,9 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
     """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it."""
     here = os.path.realpath(scene_path)
     manifest = os.path.join(out_dir, MANIFEST)
+    if os.path.isdir(os.path.join(out_dir, ".sections")):  # rcq study's (its checkpoints); --fresh is no remedy
+        raise OptionError(f"sweep: {out_dir!r} holds an rcq study (its .sections/ and results.json), not a sweep: "
+                          "the sweep would overwrite its results.json (and --fresh remove it); choose another folder")
     if os.path.isdir(out_dir):
         held = None
         if os.path.isfile(manifest):
@@ -325,9 +351,96 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
         if fresh:
             for n in _sweep_outputs(out_dir):
                 os.remove(os.path.join(out_dir, n))
+            if os.path.isdir(os.path.join(out_dir, EARLIER)):  # what earlier sweeps left, set aside by _tidy
+                import shutil
+
+                shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
     os.makedirs(out_dir, exist_ok=True)
     with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump({"scene": here}, fh)
+
+
+#: the subfolder an earlier sweep's files (combinations this sweep has not, their tables) are moved into
+EARLIER = "earlier"
+
+
+def _config_id(config: dict) -> tuple:
+    """A combination whatever the order of its parameters (``--param`` flags in another order)."""
+    return tuple(sorted((str(k), str(v)) for k, v in config.items()))
+
+
+def _tidy(out_dir: str, configs: list[dict], params, reference, progress) -> None:
+    """Make the folder this sweep's before it renders (review26). An image stored under the name of the same
+    combination with its parameters in another order (``--param`` flags swapped) is renamed, its record
+    with it, so that it is kept as any stored image is (its key decides); the images of combinations this
+    sweep does not have (an earlier sweep's other values or parameters), a reference this sweep does not
+    render, and tables and a contact sheet of other parameters are moved into ``earlier/``, where they
+    cannot be taken for this sweep's; the line says how many."""
+    import shutil
+
+    wanted = {config_name(c): c for c in configs}
+    stored = {}
+    for n in sorted(os.listdir(out_dir)):
+        if not n.endswith(".json") or n in (MANIFEST, "results.json", "reference.json"):
+            continue
+        rec = _read_record(os.path.join(out_dir, n))
+        if rec is not None:
+            stored[n[:-5]] = rec
+    by_id = {_config_id(rec["config"]): stem for stem, rec in stored.items() if stem not in wanted}
+    renamed = 0
+    for stem, config in wanted.items():
+        other = by_id.get(_config_id(config))
+        if stem in stored or other is None:
+            continue
+        for ext in (".exr", ".png"):
+            if os.path.isfile(os.path.join(out_dir, other + ext)):
+                os.replace(os.path.join(out_dir, other + ext), os.path.join(out_dir, stem + ext))
+        with io.atomic_path(os.path.join(out_dir, stem + ".json"), ".json") as tmp, \
+                open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(dict(stored.pop(other), config=config, name=stem), fh, indent=2)
+        os.remove(os.path.join(out_dir, other + ".json"))
+        with contextlib.suppress(FileNotFoundError):  # a difference to another neighbour: made again
+            os.remove(os.path.join(out_dir, "diff_" + other + ".png"))
+        renamed += 1
+    names = set(os.listdir(out_dir))
+    moved = sorted(stem for stem in stored if stem not in wanted)
+    # each record moved after its images: a move cut short leaves the record, found and moved on the next run
+    files = [m for stem in moved for m in (stem + ".exr", stem + ".png", "diff_" + stem + ".png", stem + ".json")]
+    if not reference:
+        files += ["reference.json", "reference.exr", "reference.png"]
+    tables = _read_record(os.path.join(out_dir, "results.json"), need=("params",))
+    if tables is not None and (tables.get("params") != [[n, list(v)] for n, v in params]
+                               or tables.get("reference") != (dict(reference) if reference else None)):
+        files += ["results.json", "results.csv", "contact_sheet.png"]
+    files = [m for m in files if m in names and os.path.isfile(os.path.join(out_dir, m))]
+    if renamed:
+        progress(f"{renamed} stored image{'s' if renamed > 1 else ''} of the same combinations under another order "
+                 "of --param: renamed to this order (kept where their keys match)")
+    if files:
+        earlier = os.path.join(out_dir, EARLIER)
+        os.makedirs(earlier, exist_ok=True)
+        for m in files:
+            os.replace(os.path.join(out_dir, m), os.path.join(earlier, m))
+        what = f"{len(moved)} image{'s' if len(moved) != 1 else ''} of combinations this sweep has not" \
+            + (f" ({', '.join(moved[:3])}{', ...' if len(moved) > 3 else ''})" if moved else "")
+        progress(f"an earlier sweep's files in {out_dir} ({what}; {len(files)} files in all, with its tables "
+                 f"where their parameters differ) moved to {earlier}, not to be taken for this sweep's")
+    elif os.path.isdir(os.path.join(out_dir, EARLIER)) and not os.listdir(os.path.join(out_dir, EARLIER)):
+        shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
+
+
+def _read_record(path: str, need=("config", "key")) -> dict | None:
+    """A JSON object holding ``need`` (a record: its config and key), else None."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            rec = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(rec, dict) or any(k not in rec for k in need):
+        return None
+    if "config" in need and not isinstance(rec["config"], dict):
+        return None
+    return rec
 
 
 def _damaged(exr: str, png: str) -> str | None:
@@ -378,16 +491,24 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     if not params:
         raise OptionError("sweep: give at least one --param name=v1,v2,...")
     distribute.check_flags(workers, scheduler)
+    # A worker checks it reads the client's scene file (paths and digests travel, not volume data); this
+    # process, that the file is not edited during the sweep (review26: the images after an edit were of the
+    # new scene, beside those of the old in one sheet)
+    sha = file_digest(scene_path)  # the scene as it was at the start (before it is checked)
     defines = {k: str(v) for k, v in (defines or {}).items()}
-    masks = validate(scene_path, params, defines, spp, reference, progress=progress)
-    _claim_folder(out_dir, scene_path, fresh)
+    serial = workers is None and not scheduler
+    try:  # in this process, the scenes checked are the ones rendered
+        masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial)
+        _claim_folder(out_dir, scene_path, fresh)
+    except BaseException:
+        if serial:
+            distribute.STATE["cache"].clear()
+        raise
     names = [n for n, _ in params]
     combos = list(itertools.product(*(v for _, v in params)))
     result = SweepResult(params)
     result.scene = os.path.realpath(scene_path)
     result.reference = dict(reference) if reference else None
-    # A worker checks it reads the client's scene file (paths and digests travel, not volume data).
-    sha = None if workers is None and not scheduler else file_digest(scene_path)
 
     def spec(config: dict, old_key=None) -> dict:
         scene_defs, opts = _split(config, defines)
@@ -395,6 +516,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 "seed": seed, "old_key": old_key}
 
     configs = [dict(zip(names, values, strict=True)) for values in combos]
+    _tidy(out_dir, configs, params, reference, progress)
     paths = [(os.path.join(out_dir, config_name(c) + ".exr"), os.path.join(out_dir, config_name(c) + ".json"))
              for c in configs]
     olds = [_stored(exr, rec) for exr, rec in paths]
@@ -429,7 +551,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         f" (stored reference re-rendered: {', '.join(differences(old_ref.get('key'), out['key']))} " \
                         "changed)"
                     progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}")
-            t_start = time.perf_counter()
+            t_start, rendered = time.perf_counter(), 0  # rendered by this run: the pace of the rest (not the kept)
             with bars.bar(len(combos), "sweep") as bar:
                 starting = lambda i: bar.set_postfix_str(config_name(configs[i]))  # noqa: E731
                 for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
@@ -444,6 +566,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         record = records[i] = dict(old, kept=True)  # its image and times: an earlier run's
                         state = "done before, kept"
                     else:
+                        rendered += 1
                         first, warm = out["first"], out["warm"]
                         io.write_exr(exr, img)
                         io.write_png(os.path.join(out_dir, name + ".png"), img)
@@ -468,9 +591,16 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     del img, out
                     elapsed = time.perf_counter() - t_start
                     bar.update(1)
+                    # the time left at this run's pace of renders (review26: kept images counted as renders, a
+                    # resumed sweep of 100 kept said "about 10 s left" after its first render of 10 s, of 100)
                     progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed"
-                             f"{time_left(elapsed, n, len(combos))}")
-    except BaseException as exc:  # Ctrl-C: say what is stored (a rerun keeps it)
+                             f"{time_left(elapsed, rendered, rendered + len(combos) - n)}")
+    except BaseException as exc:  # Ctrl-C, a full disk: say what is stored (a rerun keeps it)
+        if no_space(exc):
+            done = sum(r is not None for r in records)
+            raise RcqError(f"sweep: no space left on the device of {out_dir!r}: {done} of {len(combos)} renders "
+                           "stored (nothing half written); free some space and run the same command again to "
+                           "resume (those stored are kept)") from None
         if interruption(exc) is None:
             raise
         done = sum(r is not None for r in records)
@@ -491,6 +621,10 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
 
         contact_sheet(result, thumbs, os.path.join(out_dir, "contact_sheet.png"), diffs=diffs)
     except BaseException as exc:
+        if no_space(exc):
+            raise RcqError(f"sweep: no space left on the device of {out_dir!r}: all {len(combos)} renders are "
+                           "stored, the differences, tables and contact sheet not all written; free some space and "
+                           "run the same command again to write them (every render is kept)") from None
         if interruption(exc) is None:
             raise
         raise Interrupted(f"all {len(combos)} renders are stored in {out_dir}, the differences, tables and contact "
@@ -553,6 +687,9 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
             if ref_img is not None and "rmse_vs_reference" not in record:
                 record.update(_vs_reference(img, ref_img, mask))
             record["diff_to"] = None
+            if ci == 0:  # no difference: one left by an earlier sweep, to another neighbour, would be taken for it
+                with contextlib.suppress(FileNotFoundError):
+                    os.remove(os.path.join(out_dir, "diff_" + record["name"] + ".png"))
             if ci > 0:
                 prev = (result.params[0][1][ci - 1],) + tuple(rest)
                 record["diff_to"] = config_name(dict(zip(names, prev, strict=True)))

@@ -7,8 +7,8 @@ scene in a temporary folder, renders it and writes the image (by the
 output's extension); :func:`render_orbit` renders N views around the
 volume, changing only the camera's ``to_world`` between frames (an opaque
 parameter of the compiled kernel, so the kernel is traced once), and writes
-them as an MP4 or a GIF with imageio (ffmpeg for MP4, from the
-imageio-ffmpeg wheel).
+them as they come, as an MP4 (imageio with ffmpeg, from the imageio-ffmpeg
+wheel) or a GIF (:class:`GifStream`, each frame coded by Pillow).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import rcq.scan.presets as presets
-from rcq.errors import OptionError
+from rcq.errors import OptionError, RcqError
 from rcq.io.readers import Scan, read_scan
 from rcq.scan.check import range_text, tf_warnings
 from rcq.scan.scene import SceneSettings, write_scene
@@ -244,19 +244,23 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     dist = max(distance(corners, az, s.elevation, s.fov) for az in angles)  # no zooming during the turn
     looks = [tuple(v.tolist() for v in camera(corners, az, s.elevation, s.fov, dist)) for az in angles]
     frames, seconds = [None] * n, [None] * n
-    pending, written = {}, [0]  # frames come in any order from workers: each encoded once those before it are
+    # Frames come in any order from workers: each is encoded once those before it are. One that comes early
+    # waits in the store (on disk), not in memory (review26: an orbit whose first frame came last held all).
+    pending, written = set(), [0]
     store = FrameStore(out)
 
     def done(k, frame):
         if k is not None:
-            pending[k] = frame
+            pending.add(k)
         while written[0] in pending or written[0] in kept:
             k0 = written[0]
-            add(pending.pop(k0) if k0 in pending else store.read(k0))
+            add(frame if k0 == k else store.read(k0))
+            pending.discard(k0)
             written[0] += 1
 
     where = None if serial else os.path.dirname(os.path.abspath(out))
-    with tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp, movie_writer(out, fps) as add:
+    with _movie_kept(out, n, store), tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp, \
+            movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
         kept = store.open(_orbit_key(xml, raycast, s.spp, looks), n, progress)
         for k in sorted(kept):
@@ -290,9 +294,13 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
                         made = sum(1 for t in seconds if t is not None) - len(kept)
                         progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s"
                                  f"{time_left(time.perf_counter() - t0, made, len(todo))}")
-        except BaseException as exc:  # Ctrl-C: the frames made are kept for a rerun
-            from rcq.errors import Interrupted, interruption
+        except BaseException as exc:  # Ctrl-C, a full disk: the frames made are kept for a rerun
+            from rcq.errors import Interrupted, interruption, no_space
 
+            if no_space(exc):
+                raise RcqError(f"--orbit: no space left on the device of {store.folder!r}: {store.count()} of {n} "
+                               "frames stored (the movie is written once all are done); free some space and run "
+                               "the same command again to resume (those stored are kept)") from None
             if interruption(exc) is None:
                 raise
             raise Interrupted(f"{store.count()} of {n} frames stored in {store.folder}; the movie is written once "
@@ -300,6 +308,29 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     store.remove()  # the movie is in place
     return {"frames": n, "seconds": seconds, "output": out, "images": frames, "azimuths": angles,
             "distance": dist, "kept": len(kept)}
+
+
+@contextlib.contextmanager
+def _movie_kept(out: str, n: int, store) -> None:
+    """A full disk or Ctrl-C while the movie is finished (its last frames encoded, the file closed and renamed
+    into place) says that the frames are stored and the same command writes it (review26: ``[Errno 28] No
+    space left on device``, or a bare ``rcq: interrupted``); what the render loop said already passes."""
+    from rcq.errors import Interrupted, interruption, no_space
+
+    try:
+        yield
+    except (RcqError, Interrupted):
+        raise
+    except BaseException as exc:
+        if no_space(exc):
+            raise RcqError(f"--orbit: no space left on the device of {os.path.dirname(os.path.abspath(out))!r} "
+                           f"writing {os.path.basename(out)}: {store.count()} of {n} frames are stored in "
+                           f"{store.folder}; free some space and run the same command again to write it (the "
+                           "frames are kept)") from None
+        if interruption(exc) is None:
+            raise
+        raise Interrupted(f"{store.count()} of {n} frames stored in {store.folder}, the movie not written: run the "
+                          "same command again to write it (the frames are kept)") from exc
 
 
 def _orbit_key(xml: str, raycast: dict | None, spp: int, looks) -> dict:
@@ -418,24 +449,78 @@ def write_movie(path: str, frames: list, fps: int = 24) -> None:
             add(frame)
 
 
+class GifStream:
+    """A looping animated GIF written frame by frame into ``fh`` (review26: Pillow's and imageio's writers hold
+    every frame until the file is closed; imageio's legacy streaming one writes broken files for frames of
+    few colours). Each frame is quantised and LZW-coded by Pillow as a GIF of its own (as Pillow's writer
+    quantises an RGB frame: the decoded frames are those of ``imageio.v3.imwrite`` of the stack) and
+    copied in whole, with its palette as the frame's local colour table: one frame in memory at a time."""
+
+    def __init__(self, fh, fps: int):
+        self.fh, self.count = fh, 0
+        self.delay = max(1, round(100 / fps))  # hundredths of a second
+
+    @staticmethod
+    def _blocks(data: bytes) -> int:
+        """The offset just past a run of sub-blocks starting at 0 (each a length byte and that many bytes)."""
+        i = 0
+        while data[i]:
+            i += data[i] + 1
+        return i + 1
+
+    def add(self, frame) -> None:
+        import io as _io
+
+        from PIL import Image
+
+        buf = _io.BytesIO()
+        Image.fromarray(np.ascontiguousarray(np.asarray(frame, dtype=np.uint8))).save(buf, format="GIF")
+        data = buf.getvalue()
+        packed = data[10]
+        table = 3 * 2 ** ((packed & 7) + 1) if packed & 0x80 else 0
+        palette, i = data[13:13 + table], 13 + table
+        while data[i] == 0x21:  # extensions of a single frame (none of them needed in an animation)
+            i += 2 + self._blocks(data[i + 2:])
+        if data[i] != 0x2C:
+            raise RcqError(f"GIF frame {self.count}: Pillow wrote no image descriptor")
+        descriptor, rest = bytearray(data[i:i + 10]), data[i + 10:]
+        if not descriptor[9] & 0x80:  # the frame's global palette as its local table
+            descriptor[9] |= 0x80 | (packed & 7)
+            rest = palette + rest
+        if not rest.endswith(b"\x3b"):
+            raise RcqError(f"GIF frame {self.count}: Pillow's file does not end in the trailer")
+        body = rest[:-1]
+        if self.count == 0:
+            self.fh.write(b"GIF89a" + data[6:13] + palette)  # the first frame's screen and palette
+            self.fh.write(b"\x21\xff\x0bNETSCAPE2.0\x03\x01\x00\x00\x00")  # loop for ever
+        # disposal 1 (keep): every frame covers the screen
+        self.fh.write(b"\x21\xf9\x04\x04" + self.delay.to_bytes(2, "little") + b"\x00\x00")
+        self.fh.write(bytes(descriptor) + body)
+        self.count += 1
+
+    def close(self) -> None:
+        self.fh.write(b"\x3b")
+
+
 @contextlib.contextmanager
 def movie_writer(path: str, fps: int = 24):
     """Yield ``add(frame)``, which takes uint8 (H, W, 3) frames for ``path`` (.mp4 or .gif) one at a time, in
     order; the file is renamed into place once the block ends without an error (never a partial movie). An
     MP4's frames go to ffmpeg as they come (review20: an orbit held every frame, twice over at the end); a
-    GIF's are kept until the end, as before."""
+    GIF's are written into the file as they come too, by imageio's streaming GIF writer (review26: they were
+    all kept, then stacked into one more copy, until the end; the decoded frames are the same)."""
+    import imageio.v2 as iio2
+
     from rcq.io.images import atomic_path
 
     ext = os.path.splitext(path)[1].lower()
     with atomic_path(path, ext) as tmp:
         if ext == ".gif":
-            frames = []
-            yield frames.append
-            import imageio.v3 as iio
-
-            iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
+            with open(tmp, "wb") as fh:
+                gif = GifStream(fh, fps)
+                yield gif.add
+                gif.close()
             return
-        import imageio.v2 as iio2
 
         state = {}
 
