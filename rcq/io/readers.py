@@ -82,6 +82,9 @@ class Scan:
     direction: np.ndarray  # (3, 3) RAS: column c is the direction of index axis c
     source: str = ""
     format: str = ""
+    #: (lo, hi) in the data's units: the voxels that are the scanner's padding, not data, where the file says
+    #: so (DICOM's Pixel Padding Value (0028,0120) and Pixel Padding Range Limit (0028,0121)); None: not said
+    padding: tuple | None = None
 
     def __post_init__(self):
         self.spacing = np.asarray(self.spacing, dtype=np.float64).reshape(3)
@@ -526,7 +529,39 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
             direction[:, 2] = step / spacing[2]
             scan = Scan(data=scan.data, spacing=spacing, origin=LPS_TO_RAS @ positions[0], direction=direction,
                         source=scan.source, format=scan.format)
+    scan.padding = _pixel_padding(files[0])
     return scan
+
+
+def _pixel_padding(file: str) -> tuple | None:
+    """The series' Pixel Padding Value (0028,0120), to its Pixel Padding Range Limit (0028,0121) where given,
+    as (lo, hi) in the read data's units (stored values, as the tags are, through the first slice's Rescale
+    Slope and Intercept, as GDCM's reader applies them); None where the tag is missing or not a number."""
+    import SimpleITK as sitk
+
+    r = sitk.ImageFileReader()
+    r.SetFileName(file)
+    try:
+        r.ReadImageInformation()
+    except RuntimeError:
+        return None
+
+    def number(tag, default=None):
+        if not r.HasMetaDataKey(tag):
+            return default
+        try:
+            value = float(r.GetMetaData(tag).strip().split("\\")[0])
+        except ValueError:
+            return default
+        return value if np.isfinite(value) else default
+
+    pad = number("0028|0120")
+    if pad is None:
+        return None
+    limit = number("0028|0121", pad)
+    slope, intercept = number("0028|1053", 1.0), number("0028|1052", 0.0)
+    ends = sorted((pad * slope + intercept, limit * slope + intercept))
+    return float(ends[0]), float(ends[1])
 
 
 #: DICOM transfer syntaxes by UID: how the pixel data are encoded

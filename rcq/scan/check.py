@@ -42,13 +42,23 @@ def _sample(data: np.ndarray) -> np.ndarray:
 PADDING_BELOW = -3100
 
 
-def padding_value(data: np.ndarray) -> float | None:
-    """The scanner's padding value of ``data``, or None: its lowest value where that is below
-    :data:`PADDING_BELOW`, held by at least 0.1 % of the voxels (of a strided subset) and with voxels
-    above it (a padding, not noise)."""
+def padding_value(data: np.ndarray, padding=None):
+    """The scanner's padding value of ``data``, or None. ``padding``: the (lo, hi) range the file says is
+    padding (:attr:`rcq.io.readers.Scan.padding`, DICOM's Pixel Padding Value and Range Limit), taken where
+    some voxels, not all, hold it (its value, a float, where lo == hi, else the (lo, hi) tuple). Else the
+    data's lowest value where that is below :data:`PADDING_BELOW`, held by at least 0.1 % of the voxels (of
+    a strided subset) and with voxels above it (a padding, not noise)."""
     data = np.asarray(data)
     if data.size == 0:
         return None
+    if padding is not None:
+        plo, phi = (float(v) for v in padding)
+        n, total = 0, 0
+        for z0 in range(0, data.shape[0], 32):  # slabs: no mask the size of the grid
+            slab = data[z0:z0 + 32]
+            n, total = n + int(np.count_nonzero((slab >= plo) & (slab <= phi))), total + slab.size
+        if 0 < n < total:
+            return plo if plo == phi else (plo, phi)
     lo = float(np.min(data))
     if lo >= PADDING_BELOW:
         return None
@@ -57,30 +67,43 @@ def padding_value(data: np.ndarray) -> float | None:
     return lo if n >= 0.001 * sub.size and n < sub.size else None
 
 
-def own_range(data: np.ndarray) -> tuple[float, float, float | None, float]:
-    """The scan's own range (lo, hi), its padding voxels (:func:`padding_value`) left out; the padding value
-    (None where there is none) and the share of the voxels that hold it."""
+def is_padding(values: np.ndarray, pad) -> np.ndarray:
+    """Which of ``values`` are the padding ``pad`` (:func:`padding_value`: a value, or a (lo, hi) range)."""
+    if isinstance(pad, tuple):
+        return (values >= pad[0]) & (values <= pad[1])
+    return values == pad
+
+
+def padding_text(pad) -> str:
+    return f"{pad[0]:g} to {pad[1]:g}" if isinstance(pad, tuple) else f"{pad:g}"
+
+
+def own_range(data: np.ndarray, padding=None) -> tuple[float, float, float | tuple | None, float]:
+    """The scan's own range (lo, hi), its padding voxels (:func:`padding_value`, ``padding``: the file's)
+    left out; the padding value (None where there is none) and the share of the voxels that hold it."""
     data = np.asarray(data)
     lo, hi = float(np.min(data)), float(np.max(data))
-    pad = padding_value(data)
+    pad = padding_value(data, padding)
     if pad is None:
         return lo, hi, None, 0.0
-    own, count = np.inf, 0
+    own, top, count = np.inf, -np.inf, 0
     for z0 in range(0, data.shape[0], 32):  # slabs: no mask the size of the grid
         slab = data[z0:z0 + 32]
-        above = slab[slab > pad]
-        count += slab.size - above.size
-        if above.size:
-            own = min(own, float(above.min()))
-    return own, hi, pad, count / data.size
+        rest = slab[~is_padding(slab, pad)]
+        count += slab.size - rest.size
+        if rest.size:
+            own, top = min(own, float(rest.min())), max(top, float(rest.max()))
+    return own, top, pad, count / data.size
 
 
-def range_text(data: np.ndarray) -> str:
-    """``"values LO to HI"``: the scan's own range, and its padding where it has one."""
-    lo, hi, pad, share = own_range(data)
+def range_text(data: np.ndarray, padding=None) -> str:
+    """``"values LO to HI"``: the scan's own range, and its padding where it has one (``padding``: the
+    file's, :attr:`rcq.io.readers.Scan.padding`)."""
+    lo, hi, pad, share = own_range(data, padding)
     text = f"values {lo:g} to {hi:g}"
     if pad is not None:
-        text += f"; {100 * share:.3g}% of the voxels hold {pad:g}, the scanner's padding, left out of that range"
+        text += (f"; {100 * share:.3g}% of the voxels hold {padding_text(pad)}, the scanner's padding, left out "
+                 "of that range")
     return text
 
 
@@ -137,18 +160,19 @@ def _cells_reaching_opacity(data: np.ndarray, tf) -> float:
     return hit / total
 
 
-def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True) -> list[str]:
+def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None) -> list[str]:
     """Warnings (empty when the TF and the data fit) for a (Z, Y, X) grid and a 1D TF; ``interpolated``:
     the TF classifies values interpolated between voxels (``order`` ``post`` or ``preintegrated``), not the
-    voxels themselves (``pre``)."""
+    voxels themselves (``pre``); ``padding``: the file's padding range (:attr:`rcq.io.readers.Scan.padding`)."""
     if tf is None or not isinstance(tf, (transfer.LinearTF, transfer.WindowTF)):
         return []  # physical mode, or a 2D TF (opacity depends on gradients too)
     data = np.asarray(data)
-    lo, hi, pad, share = own_range(data)  # the scanner's padding voxels left out of the range
+    lo, hi, pad, share = own_range(data, padding)  # the scanner's padding voxels left out of the range
     sub = _sample(data).astype(np.float64)
     _, alpha = tf.eval_ref(sub)
     x0, x1 = _tf_span(tf)
-    padded = "" if pad is None else f" (and {100 * share:.3g}% of the voxels hold {pad:g}, the scanner's padding)"
+    padded = "" if pad is None else \
+        f" (and {100 * share:.3g}% of the voxels hold {padding_text(pad)}, the scanner's padding)"
     where = f"the data spans [{lo:g}, {hi:g}]{padded}; the TF's points span [{x0:g}, {x1:g}] and it has opacity " \
             f"{_opaque_span(tf)}"
     out = []
@@ -169,7 +193,7 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True) -> list[str]
         if float(a_faces.min()) >= OPAQUE:
             out.append(f"every voxel on the grid's faces has opacity >= {OPAQUE:g} per voxel: rays stop at the "
                        f"first voxel and the image shows the box's surface ({where})")
-    own = sub if pad is None else sub[sub > pad]
+    own = sub if pad is None else sub[~is_padding(sub, pad)]
     inside = float(np.mean((own >= x0) & (own <= x1))) if own.size else 0.0
     if inside < 0.01 and 0 < x1 - x0 < 0.05 * (hi - lo):
         share = "no voxel lies" if inside == 0 else f"only {100 * inside:.2g}% of the voxels lie"

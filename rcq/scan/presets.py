@@ -189,13 +189,14 @@ def rescaled(preset: Preset, lo: float, hi: float, where: str) -> Preset:
     return dataclasses.replace(preset, tf=tf, source=f"{preset.source}; rescaled to [{lo:g}, {hi:g}]")
 
 
-def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
+def load(name_or_path: str, data: np.ndarray | None = None, padding=None) -> Preset:
     """A bundled preset by name (``auto`` needs ``data``), or a preset or TF from a JSON file; a suffix
     ``@data`` rescales it to the data's range (its smallest to its largest value), ``@LO,HI`` to [LO, HI]
-    (:func:`rescaled`). A name with an ``@`` of another form, or one that is a file, is taken as it is."""
+    (:func:`rescaled`). A name with an ``@`` of another form, or one that is a file, is taken as it is.
+    ``padding``: the scan's padding range, where its file says it (:attr:`rcq.io.readers.Scan.padding`)."""
     m = _RESCALE.match(name_or_path)
     if is_rescaled(name_or_path):
-        base = load(m.group("name"), data)
+        base = load(m.group("name"), data, padding)
         if m.group("to") == "data":
             if data is None:
                 raise OptionError(f"preset {name_or_path!r}: '@data' rescales to the scan's range; no data given")
@@ -214,7 +215,7 @@ def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
     if name_or_path == "auto":
         if data is None:
             raise OptionError("preset 'auto' picks a preset from the data; no data given")
-        name_or_path = "ct-bone" if looks_like_ct(data) else "mr-generic"
+        name_or_path = "ct-bone" if looks_like_ct(data, padding) else "mr-generic"
     if name_or_path.lower().endswith(foreign.SUFFIXES) or (  # 3D Slicer's and ParaView's files
             "#" in name_or_path and name_or_path.rsplit("#", 1)[0].lower().endswith(foreign.XML_SUFFIXES)):
         return from_json(foreign.read(name_or_path), where=name_or_path)
@@ -230,19 +231,28 @@ def load(name_or_path: str, data: np.ndarray | None = None) -> Preset:
     return from_json(json.loads(text), where=name_or_path)
 
 
-def looks_like_ct(data: np.ndarray) -> bool:
+def looks_like_ct(data: np.ndarray, padding=None) -> bool:
     """Whether ``data`` looks like CT in Hounsfield units: air or the scanner's padding outside its circular
     field of view (a lowest value from -3100 to -900: -1024, -2000, -2048, -3024) and at most 1 % of the
     voxels above 4000. A lowest value below -3100 that many voxels hold is a padding further down (-32768:
     DICOM's Pixel Padding Value): the lowest value above it counts instead. Metal (an implant, a filling: up
     to 30000 on an extended HU scale) fills few voxels, so the 99th percentile, not the largest value, must
-    stay within 4000."""
+    stay within 4000. ``padding``: the (lo, hi) range that the file says is padding (DICOM's Pixel Padding
+    Value and Range Limit, :attr:`rcq.io.readers.Scan.padding`): its voxels are left out."""
+    from rcq.scan.check import is_padding, own_range
+
     data = np.asarray(data)
     step = 1
     while data.size / step**3 > (1 << 22):  # a strided subset of at most about four million voxels
         step += 1
     sub = (data[::step, ::step, ::step] if data.ndim == 3 else data.ravel()[::step**3]).ravel()
     lo = float(np.min(data))
+    if padding is not None:
+        own, _, pad, _ = own_range(data, padding)
+        if pad is not None:  # the file's padding (where voxels hold it), left out
+            sub, lo = sub[~is_padding(sub, pad)], own
+            if sub.size == 0:
+                return False
     if lo < -3100:
         rest = sub[sub > lo]
         if rest.size and np.count_nonzero(sub == lo) >= 0.001 * sub.size:  # a padding value, not noise

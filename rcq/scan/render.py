@@ -45,7 +45,8 @@ class Prepared:
 
     def comment(self) -> str:
         lines = [f"made by rcq from {self.scan.source} ({self.scan.format}, {self.scan.data.dtype}, "
-                 f"{range_text(self.scan.data)})", f"preset {self.info.get('preset')}: {self.info.get('source', '')}"]
+                 f"{range_text(self.scan.data, self.scan.padding)})",
+                 f"preset {self.info.get('preset')}: {self.info.get('source', '')}"]
         if self.info.get("units") == "percentile":
             lines.append("its values were percentiles of the voxels above the minimum, resolved for this scan")
         return "\n     ".join(lines)
@@ -57,7 +58,7 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
     """Read ``scan`` (a path or a :class:`~rcq.io.readers.Scan`), resolve ``preset`` against its data, check."""
     if not isinstance(scan, Scan):
         scan = read_scan(scan, **(reader or {}))
-    p = presets.load(preset, scan.data)
+    p = presets.load(preset, scan.data, scan.padding)
     tf, info = presets.resolve(p, scan.data)
     az, el = view_angles(view, azimuth, elevation)
     if res <= 0 or spp <= 0:
@@ -70,7 +71,7 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
     settings = SceneSettings(azimuth=az, elevation=el, res=res, spp=spp, samples_per_voxel=samples_per_voxel,
                              background=tuple(background), shading=dict(p.shading, **unit),
                              light=1.0 if p.shading.get("shading", "none") != "none" else 0.0)
-    found = tf_warnings(scan.data, tf)
+    found = tf_warnings(scan.data, tf, padding=scan.padding)
     if p.units == "data" and not presets.is_rescaled(preset):  # ParaView's presets are often normalised (0 to 1)
         found = [w + f"; to stretch the preset over the scan's range, as ParaView's Rescale to data range does: "
                  f"--preset '{preset}@data'" if "written for other units" in w else w for w in found]

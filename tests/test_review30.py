@@ -1,0 +1,111 @@
+r"""Review 30: small follow-ups. DICOM's Pixel Padding Value read; ``rcq sweep``'s opacity EXRs marked;
+``rcq_exact`` taking Mitsuba's integrator properties; ``pre``'s classified grid kept for two views. Each
+test's docstring says what the user did, what happened before and what happens now, with the numbers."""
+
+from __future__ import annotations
+
+import locale
+
+import numpy as np
+import pytest
+
+
+def _ct(n=32, nz=6, pad=-2000):
+    """A CT phantom in HU, (Z, Y, X) int16: air (-1000) in the circular field of view, a body (40), a bone
+    rod (1200), ``pad`` outside the circle."""
+    z, y, x = np.mgrid[0:nz, 0:n, 0:n].astype(np.float64)
+    c = (n - 1) / 2
+    a = np.full((nz, n, n), -1000, np.int16)
+    a[np.hypot((x - c) / (0.35 * n), (y - c) / (0.25 * n)) < 1] = 40
+    a[np.hypot((x - c) / (0.1 * n), (y - c - 0.1 * n) / (0.1 * n)) < 1] = 1200
+    a[np.hypot(x - c, y - c) > n / 2] = pad
+    return a
+
+
+def _dicom_series(folder, data, tags=()):
+    """``data`` (Z, Y, X) as a DICOM CT series in ``folder``, each slice carrying ``tags``."""
+    import SimpleITK as sitk
+
+    folder.mkdir()
+    uid = "1.2.826.0.1.3680043.2.1125.1.30"
+    writer = sitk.ImageFileWriter()
+    writer.KeepOriginalImageUIDOn()
+    saved = locale.setlocale(locale.LC_ALL)
+    try:
+        for k in range(data.shape[0]):
+            sl = sitk.GetImageFromArray(data[k])
+            sl.SetSpacing((0.7, 0.7))
+            for tag, value in (("0008|0060", "CT"), ("0020|000d", uid + ".1"), ("0020|000e", uid + ".2"),
+                               ("0020|0037", "1\\0\\0\\0\\1\\0"), ("0020|0032", f"0\\0\\{2.0 * k}"),
+                               ("0020|0013", str(k + 1)), ("0008|0018", f"{uid}.3.{k + 1}")) + tuple(tags):
+                sl.SetMetaData(tag, value)
+            writer.SetFileName(str(folder / f"s{k}.dcm"))
+            writer.Execute(sl)
+    finally:
+        locale.setlocale(locale.LC_ALL, saved)
+    return str(folder)
+
+
+@pytest.mark.parametrize("pad", [-2000, -3024])
+def test_a_dicom_cts_pixel_padding_value_is_left_out_of_its_reported_range(tmp_path, pad):
+    r"""A radiologist's CT series comes padded outside its field of view with -2000 (or -3024), which the
+    files say in their Pixel Padding Value (0028,0120); they run ``rcq scene ct/ -o ct.xml``. Before: the
+    tag was not read, and a padding above -3100 passed for data: the scene's comment said "values -2000 to
+    1200" (-3024 to 1200), and a TF's warning "the data spans [-2000, 1200]". Now: "values -1000 to 1200;
+    20.7% of the voxels hold -2000, the scanner's padding, left out of that range", and the warning "the
+    data spans [-1000, 1200] (and 20.7% of the voxels hold -2000, ...)". The same data without the tag
+    reads as before (-2000 is a value a CT can hold)."""
+    from rcq.io.readers import read_scan
+    from rcq.optics import transfer
+    from rcq.scan import check
+    from rcq.scan.render import prepare
+
+    data = _ct(pad=pad)
+    folder = _dicom_series(tmp_path / "ct", data, (("0028|0120", str(pad)),))
+    scan = read_scan(folder)
+    assert scan.padding == (float(pad), float(pad))
+    said = prepare(scan, res=8, warn=lambda *a, **k: None).comment()
+    share = 100 * np.mean(data == pad)
+    assert f"values -1000 to 1200; {share:.3g}% of the voxels hold {pad}, the scanner's padding" in said, said
+    tf = transfer.from_json({"type": "linear", "points": [[0, 0, 0, 0, 0], [1, 1, 1, 1, 1]]})
+    lines = check.tf_warnings(scan.data, tf, padding=scan.padding)
+    assert lines and all(f"the data spans [-1000, 1200] (and {share:.3g}% of the voxels hold {pad}" in w
+                         for w in lines), lines
+    plain = read_scan(_dicom_series(tmp_path / "plain", data))
+    assert plain.padding is None
+    assert check.range_text(plain.data, plain.padding) == f"values {pad} to 1200"
+
+
+def test_a_pixel_padding_range_and_a_rare_deep_padding_are_left_out(tmp_path):
+    r"""Two CT series whose files name their padding. One pads with -32768 in only a few corner voxels
+    (0.05 %, under the 0.1 % that rcq's guess needs), its Pixel Padding Value (0028,0120) -32768; ``rcq
+    render ct/ -o ct.png`` with the default preset. Before: the tag was not read, the minimum -32768 taken
+    for data, and ``auto`` picked ``mr-generic`` (its percentile ramp lights the air). Now: the padding is
+    left out, ``auto`` picks ``ct-bone``. The other pads with a range of values, -2048 to -2025 (Pixel
+    Padding Value -2048, Pixel Padding Range Limit (0028,0121) -2025); before:
+    "values -2048 to 1200", now "values -1000 to 1200; 20.7% of the voxels hold -2048 to -2025, the
+    scanner's padding, ..."."""
+    from rcq.io.readers import read_scan
+    from rcq.scan import check, presets
+
+    data = _ct(pad=-1000)
+    data[0, 0, :3] = -32768  # 3 of the 6144 voxels, in one slice's corner
+    share = np.mean(data == -32768)
+    assert share < 0.001
+    folder = _dicom_series(tmp_path / "deep", data, (("0028|0120", "-32768"),))
+    scan = read_scan(folder)
+    assert not presets.looks_like_ct(scan.data)  # the guess alone: too few voxels for a padding
+    assert presets.looks_like_ct(scan.data, scan.padding)
+    assert presets.load("auto", scan.data, scan.padding).name == "ct-bone"
+
+    hu = _ct(pad=-2048)
+    rng = np.random.default_rng(0)
+    out = hu == -2048
+    hu[out] = -2048 + rng.integers(0, 24, size=int(out.sum()))
+    folder = _dicom_series(tmp_path / "range", hu, (("0028|0120", "-2048"), ("0028|0121", "-2025")))
+    scan = read_scan(folder)
+    assert scan.padding == (-2048.0, -2025.0)
+    assert int(scan.data.min()) == -2048
+    text = check.range_text(scan.data, scan.padding)
+    assert text.startswith(f"values -1000 to 1200; {100 * out.mean():.3g}% of the voxels hold -2048 to -2025, "
+                           "the scanner's padding"), text
