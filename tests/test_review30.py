@@ -4,6 +4,7 @@ test's docstring says what the user did, what happened before and what happens n
 
 from __future__ import annotations
 
+import json
 import locale
 
 import numpy as np
@@ -109,3 +110,32 @@ def test_a_pixel_padding_range_and_a_rare_deep_padding_are_left_out(tmp_path):
     text = check.range_text(scan.data, scan.padding)
     assert text.startswith(f"values -1000 to 1200; {100 * out.mean():.3g}% of the voxels hold -2048 to -2025, "
                            "the scanner's padding"), text
+
+
+def test_sweep_marks_its_opacity_exrs_as_render_does(tmp_path, capsys):
+    r"""The user sweeps a scene with the opacity AOV, ``rcq sweep iso.xml --param order=pre,post --raycast
+    opacity_aov=true -D res=16 -o sw`` (or the AOV swept as ``--param opacity_aov=true``), to composite the
+    images later. Before: each ``<config>.exr`` (and ``reference.exr``) held RGBA, the A raycast's opacity
+    AOV, without the ``rcqAlphaIsOpacity`` header mark that ``rcq render`` writes: read back
+    (:func:`rcq.io.images.read_exr_alpha`) as marked = False, an alpha the colour is premultiplied by
+    (OpenEXR's convention), which it is not. Now every such EXR is marked, as ``rcq render``'s; a sweep
+    without the AOV (RGB EXRs) carries no mark."""
+    from rcq import cli
+    from rcq.io import images
+    from tests.conftest import scene_path
+
+    out = tmp_path / "sw"
+    argv = ["sweep", scene_path("iso.xml"), "--param", "opacity_aov=true,false", "--reference",
+            "opacity_aov=true", "-D", "res=16", "-o", str(out)]
+    assert cli.main(argv) == 0, capsys.readouterr()
+    rec = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    seen = set()
+    for r in rec["records"]:
+        path = str(out / f"{r['name']}.exr")
+        alpha, marked = images.read_exr_alpha(path)
+        aov = r["config"]["opacity_aov"] in (True, "true")
+        seen.add(aov)
+        assert (alpha is not None) == aov and marked == aov, (r["name"], alpha is None, marked)
+    assert seen == {True, False}
+    alpha, marked = images.read_exr_alpha(str(out / "reference.exr"))
+    assert alpha is not None and marked

@@ -162,7 +162,16 @@ def render_combination(spec: dict) -> dict:
     if spec.get("old_key") == key:
         return {"key": key}
     img, first, warm = _render_twice(scene, spec["spp"], spec["seed"])
-    return {"key": key, "img": img, "first": first, "warm": warm}
+    return {"key": key, "img": img, "first": first, "warm": warm, "opacity_alpha": _opacity_alpha(scene, img)}
+
+
+def _opacity_alpha(scene, img) -> bool:
+    """Whether the fourth channel of ``img`` is raycast's opacity AOV (the film's R, G, B, opacity): its EXR is
+    then marked so (:data:`rcq.io.images.OPACITY_ATTRIBUTE`), as ``rcq render`` marks it."""
+    if img.ndim != 3 or img.shape[2] != 4:
+        return False
+    bitmap = scene.sensors()[0].film().bitmap()
+    return bitmap.struct_()[bitmap.channel_count() - 1].name == "opacity"
 
 
 #: a value that reads as a range of numbers (1:4, 0.5:8:0.5, 1..4): not expanded
@@ -418,7 +427,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     progress(f"reference {config_name(reference)}: done before, kept")
                 else:
                     ref_img = out["img"]
-                    io.write_exr(ref_exr, ref_img)
+                    io.write_exr(ref_exr, ref_img, opacity_alpha=out.get("opacity_alpha", False))
                     io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
                     with io.atomic_path(ref_rec, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
                         json.dump({"config": dict(reference), "name": "reference", "first_s": out["first"],
@@ -445,7 +454,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         state = "done before, kept"
                     else:
                         first, warm = out["first"], out["warm"]
-                        io.write_exr(exr, img)
+                        io.write_exr(exr, img, opacity_alpha=out.get("opacity_alpha", False))
                         io.write_png(os.path.join(out_dir, name + ".png"), img)
                         record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
                                   "key_digest": digest(key)}
