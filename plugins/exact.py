@@ -1,6 +1,9 @@
 """The ``rcq_exact`` integrator plugin: the exact absorption-only reference.
 
-No options. It renders ``L_env * exp(-tau)`` per camera ray, with the
+No options of its own; Mitsuba's integrator properties ``samples_per_pass``,
+``timeout``, ``block_size`` (left to Mitsuba) and ``hide_emitters`` (the
+environment seen through the volume left out, as volpath and ``raycast`` do)
+are taken. It renders ``L_env * exp(-tau)`` per camera ray, with the
 optical depth tau integrated exactly (float64) through the gridvolume's
 trilinear interpolant (:mod:`rcq.march.exact`): no sampling error along the
 ray, the same pixel sampling as any other integrator given the same sampler
@@ -29,6 +32,7 @@ import numpy as np
 from rcq.errors import OptionError
 from rcq.march.exact import optical_depth_exact, optical_depth_exact_between
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
+from rcq.options import SAMPLING_INTEGRATOR_PROPERTIES
 from rcq.volume.grid import check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
 
 if mi.variant() is None:
@@ -56,9 +60,16 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
-        given = list(props.keys())
+        # Mitsuba's own integrator properties (read by its Integrator and SamplingIntegrator, as raycast
+        # leaves them), and hide_emitters, which this integrator honours
+        given = [k for k in props.keys() if k not in SAMPLING_INTEGRATOR_PROPERTIES + ("hide_emitters",)]
         if given:
-            raise OptionError(f"rcq_exact: takes no options (got {', '.join(map(repr, given))})")
+            raise OptionError(f"rcq_exact: takes no options of its own (got {', '.join(map(repr, given))}); it takes "
+                              f"Mitsuba's {', '.join(SAMPLING_INTEGRATOR_PROPERTIES)} and hide_emitters")
+        hide = props.get("hide_emitters", False)
+        if not isinstance(hide, bool):
+            raise OptionError(f"rcq_exact: 'hide_emitters' must be a boolean, true or false (got {hide!r})")
+        self._hide_emitters = hide
         self._grids = None
         self._key = None
         self._scene = None  # the scene warned about shapes not drawn
@@ -119,7 +130,7 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
                                                                           np.where(here, hi, 0.0)), 0.0)
         T = mi.Float(np.exp(-tau).astype(np.float32))
         L = dr.zeros(mi.Spectrum, dr.width(ray.d))
-        env = scene.environment()
+        env = None if self._hide_emitters else scene.environment()
         if env is not None:
             si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.d))
             si.wi = -ray.d

@@ -139,3 +139,36 @@ def test_sweep_marks_its_opacity_exrs_as_render_does(tmp_path, capsys):
     assert seen == {True, False}
     alpha, marked = images.read_exr_alpha(str(out / "reference.exr"))
     assert alpha is not None and marked
+
+
+def test_rcq_exact_takes_mitsubas_integrator_properties(tmp_path):
+    r"""The user switches a volpath (or raycast) scene to the exact reference, ``<integrator
+    type="rcq_exact">``, keeping its ``<integer name="block_size" value="16"/>`` (or ``timeout``,
+    ``samples_per_pass``, ``hide_emitters``), all of which Mitsuba's own integrators and ``raycast`` take.
+    Before: refused, "rcq_exact: takes no options (got 'block_size')". Now: ``block_size``, ``timeout`` and
+    ``samples_per_pass`` are left to Mitsuba (the image equals the one without them, 0 difference), and
+    ``hide_emitters=true`` leaves the environment seen through the volume out, as volpath and raycast do
+    (absorb.xml at 16^2: 0 everywhere, against a mean of 0.59 without); ``hide_emitters`` given as a
+    string is refused by name; an unknown option is still refused."""
+    import mitsuba as mi
+
+    from rcq.errors import OptionError
+    from rcq.io.scene import load_scene_with
+    from tests.conftest import scene_path
+
+    scene = load_scene_with(scene_path("absorb.xml"), {"res": 16, "spp": 2})
+
+    def render(**props):
+        integ = mi.load_dict({"type": "rcq_exact", **props})
+        return np.array(mi.render(scene, integrator=integ, seed=3))
+
+    plain = render()
+    assert plain.mean() > 0.1
+    for props in ({"block_size": 16}, {"timeout": 100.0}, {"samples_per_pass": 2}, {"hide_emitters": False}):
+        assert np.array_equal(render(**props), plain), props
+    hidden = render(hide_emitters=True)
+    assert hidden.shape == plain.shape and not hidden.any()
+    with pytest.raises((OptionError, RuntimeError), match="hide_emitters"):
+        render(hide_emitters="yes")
+    with pytest.raises((OptionError, RuntimeError), match="takes no options.*'sample_count'"):
+        render(sample_count=4)
