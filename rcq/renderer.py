@@ -110,24 +110,53 @@ class _Given:
     def __init__(self, value):
         self.value = value
 
-    def get(self, key: str, build):
+    def get(self, key: str, build, family=None):
         return self.value
 
 
 class Cache:
-    """One entry, kept while its key stays the same."""
+    """One entry, kept while its key stays the same; or, for keys given a ``family`` (what the entry depends
+    on besides the view that order="pre" shades for), the last ``size`` entries of one family, so that two
+    sensors rendered in turn do not classify again at every switch (a classified grid: 16 bytes per padded
+    voxel each). An entry of another family is freed. ``value`` and ``key``: the entry last asked for."""
 
-    def __init__(self):
-        self.key, self.value = None, None
+    def __init__(self, size: int = 2):
+        self.size = size
+        self._entries = []  # (family, key, value), the last asked for last
 
-    def get(self, key: str, build):
-        if self.value is None or key != self.key:
-            self.value = None  # free the old entry before the new one is built
-            self.value, self.key = build(), key
-        return self.value
+    @property
+    def key(self):
+        return self._entries[-1][1] if self._entries else None
+
+    @property
+    def value(self):
+        return self._entries[-1][2] if self._entries else None
+
+    def get(self, key: str, build, family: str | None = None):
+        family = key if family is None else family
+        self._entries = [e for e in self._entries if e[0] == family and e[2] is not None]
+        for i, (_, k, v) in enumerate(self._entries):
+            if k == key:
+                self._entries.append(self._entries.pop(i))
+                return v
+        del self._entries[:len(self._entries) - self.size + 1]  # free the oldest before the new one is built
+        try:
+            value = build()
+        except OptionError:  # refused for memory (order="pre"'s check) with another view's held: alone
+            if not self._entries:
+                raise
+            self._entries.clear()
+            value = build()
+        self._entries.append((family, key, value))
+        return value
 
     def clear(self) -> None:
-        self.key, self.value = None, None
+        self._entries.clear()
+
+
+def new_caches() -> dict:
+    """One volume's caches (:data:`rcq.options.CACHES`)."""
+    return {name: Cache() for name in CACHES}
 
 
 #: the samples per voxel below which a homogeneous medium's single scattering is warned of (its voxel is its
@@ -144,12 +173,15 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     whether the compositor carries colour (None: when this plan makes any; several
     volumes share one compositor, coloured if any of them is). ``behind``: with ``error_target``, the largest
     radiance behind a sample besides this volume's TF (:meth:`VolumeRenderer.behind`)."""
-    caches = caches if caches is not None else {name: Cache() for name in CACHES}
+    caches = caches if caches is not None else new_caches()
     inputs = json.dumps([[repr(li) for li in lights], [round(float(c), 6) for c in view], grid.scale])
+    # the keys without the view: the caches keep the last two views' entries of one such family
+    viewless = json.dumps([[repr(li) for li in lights], grid.scale])
     rgba = table = None
     if opts.order == "pre":
         rgba = caches["classified"].get(opts.key("classified") + inputs,
-                                        lambda: classified_lookup(grid, opts, lights, view))
+                                        lambda: classified_lookup(grid, opts, lights, view),
+                                        family=opts.key("classified") + viewless)
     if opts.order == "preintegrated":
         table = caches["table"].get(opts.key("table") + (f", h {grid.voxel_length!r}" if opts.opacity_unit_distance
                                                          else ""), lambda: make_table(grid, opts))
@@ -168,14 +200,16 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
                              f"gridvolume's filter_type is {grid.filter!r}: use filter_type='trilinear' or "
                              "error_target=0")
         # the block walk sums the error bound (rcq.march.adaptive); its flags skip only where skipping is on
-        key = (opts.key("skip") + inputs + ("rates, skipping" if opts.empty_space_skipping else "rates")
-               + f", behind {float(behind)!r}")
-        skipper = caches["skip"].get(key, lambda: _rated_skipper(grid, opts, rgba, table, behind))
+        rest = ("rates, skipping" if opts.empty_space_skipping else "rates") + f", behind {float(behind)!r}"
+        skipper = caches["skip"].get(opts.key("skip") + inputs + rest,
+                                     lambda: _rated_skipper(grid, opts, rgba, table, behind),
+                                     family=opts.key("skip") + viewless + rest)
     elif opts.empty_space_skipping:  # the block bounds and the walk follow the wrap mode (rcq.march.skip)
-        key = opts.key("skip") + inputs + (opts.key("table") if table is not None else "")
+        rest = opts.key("table") if table is not None else ""
         skipper = caches["skip"].get(
-            key, lambda: Skipper(empty_blocks(grid, opts, classified=rgba, table=table), grid.resolution,
-                                 wrap=grid.wrap))
+            opts.key("skip") + inputs + rest,
+            lambda: Skipper(empty_blocks(grid, opts, classified=rgba, table=table), grid.resolution,
+                            wrap=grid.wrap), family=opts.key("skip") + viewless + rest)
         if skipper.fraction == 0.0:
             skipper = None  # nothing to skip: keep the kernel free of the block walk
     classify = None if opts.order == "preintegrated" else make_classifier(grid, opts, lights, rgba)
@@ -355,7 +389,7 @@ class VolumeRenderer:
         self._grids: list[Grid] = []
         self._grid_key = None
         self._box_path = True
-        self.caches = {name: Cache() for name in CACHES}
+        self.caches = new_caches()
         self._volume_caches = [self.caches]
         #: physical mode's skip flags for gradients (their own rule: rcq.march.skip, "Gradients")
         self._gradient_skip = Cache()
@@ -438,7 +472,7 @@ class VolumeRenderer:
             grids = find_grids(scene, self.options.data_format, previous)
             check_unseen_media(scene, grids)
             self._check_volume_tf(grids)
-            self._volume_caches = [self.caches] + [{name: Cache() for name in CACHES} for _ in grids[1:]]
+            self._volume_caches = [self.caches] + [new_caches() for _ in grids[1:]]
             self._grid, self._grids = grids[0], grids
             self._grid_key = key
             # The medium's extent is its shape's inside (rcq.march.extent); a
@@ -464,7 +498,7 @@ class VolumeRenderer:
     def _set_scene_state(self, state) -> None:
         """A :meth:`_scene_state` back; None: none (new, empty caches: the kept state's stay its own)."""
         if state is None:
-            self.caches = {name: Cache() for name in CACHES}
+            self.caches = new_caches()
             state = (None, [], None, True, self.caches, [self.caches], Cache())
         (self._grid, self._grids, self._grid_key, self._box_path, self.caches, self._volume_caches,
          self._gradient_skip) = state
@@ -749,7 +783,7 @@ class VolumeRenderer:
             # the skip flags from the forward's cache where the gradient's rule is the forward's (TF modes,
             # rcq.march.skip "Gradients": its key holds the options and the grid's scale), else from the
             # gradients' own (physical mode keeps the blocks whose data are positive); the rest afresh
-            caches = {name: Cache() for name in CACHES}
+            caches = new_caches()
             if self.gradient_skip_cache:
                 caches["skip"] = self.caches["skip"] if opts.tf is not None else self._gradient_skip
             if classified is not None:

@@ -172,3 +172,76 @@ def test_rcq_exact_takes_mitsubas_integrator_properties(tmp_path):
         render(hide_emitters="yes")
     with pytest.raises((OptionError, RuntimeError), match="takes no options.*'sample_count'"):
         render(sample_count=4)
+
+
+def _two_view_scene(n=20, res=24):
+    import mitsuba as mi
+
+    z, y, x = np.mgrid[0:n, 0:n, 0:n].astype(np.float32)
+    c = (n - 1) / 2
+    data = np.clip(100 - 10 * np.sqrt((x - c) ** 2 + (y - c) ** 2 + (z - c) ** 2), 0, 100).astype(np.float32)
+
+    def sensor(origin):
+        return {"type": "perspective", "fov": 40,
+                "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=[0, 0, 0], up=[0, 1, 0]),
+                "sampler": {"type": "independent", "sample_count": 1},
+                "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}}
+
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "raycast", "order": "pre", "shading": "phong", "tf": "window", "tf_lo": 40.0,
+                       "tf_hi": 70.0, "tf_alpha": 0.5, "tf_color": [1.0, 0.8, 0.6]},
+        "s0": sensor([0.4, 2.4, 3.0]), "s1": sensor([3.0, 0.5, -1.5]),
+        "sun": {"type": "directional", "direction": [-0.4, -1, -0.6], "irradiance": 1.0},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.0,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                                          "to_world": mi.ScalarTransform4f().scale(2).translate([-0.5] * 3)}}},
+    })
+
+
+def test_pre_shaded_renders_of_two_sensors_in_turn_keep_both_classified_grids(monkeypatch):
+    r"""An animator renders two cameras of one ``order="pre"``, ``shading="phong"`` scene in turn,
+    ``mi.render(scene, sensor=0)``, ``sensor=1``, ``sensor=0``, ... (a stereo pair, a preview beside the
+    shot). The classified grid is shaded for one view, and was kept for one only: every switch classified
+    the grid again (this scene at 96^3 and 64^2, 2 CPU cores: 142 ms a render against 16 ms for one camera;
+    here 5 renders classified 5 times). Now the last two views' classified grids (and their empty-space
+    flags) are kept, 16 bytes per padded voxel more for the second: 11 ms a render (10 ms for one camera);
+    here 5 renders classify twice, and every image is bit for bit the one a fresh integrator renders for
+    that camera. A change of anything else (the TF, the light) still frees the kept grids first."""
+    import mitsuba as mi
+
+    import rcq.renderer as renderer
+
+    scene = _two_view_scene()
+    fresh = [np.array(mi.render(scene, integrator=mi.load_dict({"type": "raycast", "order": "pre",
+                                                                 "shading": "phong", "tf": "window",
+                                                                 "tf_lo": 40.0, "tf_hi": 70.0, "tf_alpha": 0.5,
+                                                                 "tf_color": [1.0, 0.8, 0.6]}),
+                                sensor=k, seed=0)) for k in (0, 1)]
+    assert np.abs(fresh[0] - fresh[1]).max() > 0.01
+    built = []
+    classify = renderer.classified_lookup
+    monkeypatch.setattr(renderer, "classified_lookup", lambda *a, **k: built.append(1) or classify(*a, **k))
+    for k in (0, 1, 0, 1, 0):
+        img = np.array(mi.render(scene, sensor=k, seed=0))
+        assert np.array_equal(img, fresh[k]), k
+    assert len(built) == 2, len(built)
+    # another TF, another light: a new family, the kept views freed first; a refusal for memory with
+    # another view held is tried again alone (as when one grid was kept)
+    cache = renderer.Cache()
+    for view in "abc":
+        cache.get("tf1" + view, lambda v=view: v, family="tf1")
+    assert [e[1] for e in cache._entries] == ["tf1b", "tf1c"]
+    assert cache.get("tf2a", lambda: "x", family="tf2") == "x" and len(cache._entries) == 1
+    from rcq.errors import OptionError
+
+    held = []
+
+    def build():
+        if cache._entries:
+            raise OptionError("order='pre' classifies ... GiB are available")
+        held.append(1)
+        return "y"
+
+    assert cache.get("tf2b", build, family="tf2") == "y" and held and len(cache._entries) == 1
