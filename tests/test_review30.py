@@ -245,3 +245,24 @@ def test_pre_shaded_renders_of_two_sensors_in_turn_keep_both_classified_grids(mo
         return "y"
 
     assert cache.get("tf2b", build, family="tf2") == "y" and held and len(cache._entries) == 1
+
+
+def test_a_pixel_padding_value_is_taken_through_the_rescale(tmp_path):
+    r"""The tag holds a stored value, before Rescale Slope and Intercept (as PACS CTs store HU + 1024 with
+    intercept -1024): Pixel Padding Value -976 is -2000 HU. ``rcq scene ct/`` says "values -1000 to 1200;
+    20.7% of the voxels hold -2000, the scanner's padding" (before: "values -2000 to 1200")."""
+    from rcq.io.readers import read_scan
+    from rcq.scan import check
+
+    hu = _ct(pad=-2000)
+    folder = _dicom_series(tmp_path / "ct", (hu + 1024).astype(np.int16), (("0028|0120", "-976"),))
+    tag, old, new = b"\x28\x00\x52\x10", b"0 ", b"-1024 "  # Rescale Intercept, implicit VR little endian
+    for path in (tmp_path / "ct").iterdir():
+        raw = path.read_bytes()
+        at = tag + len(old).to_bytes(4, "little") + old
+        assert raw.count(at) == 1
+        path.write_bytes(raw.replace(at, tag + len(new).to_bytes(4, "little") + new))
+    scan = read_scan(folder)
+    assert int(scan.data.min()) == -2000 and scan.padding == (-2000.0, -2000.0)
+    assert check.range_text(scan.data, scan.padding).startswith(
+        f"values -1000 to 1200; {100 * np.mean(hu == -2000):.3g}% of the voxels hold -2000, the scanner's padding")
