@@ -12,15 +12,10 @@ import pytest
 
 
 def _ct(n=32, nz=6, pad=-2000):
-    """A CT phantom in HU, (Z, Y, X) int16: air (-1000) in the circular field of view, a body (40), a bone
-    rod (1200), ``pad`` outside the circle."""
-    z, y, x = np.mgrid[0:nz, 0:n, 0:n].astype(np.float64)
-    c = (n - 1) / 2
-    a = np.full((nz, n, n), -1000, np.int16)
-    a[np.hypot((x - c) / (0.35 * n), (y - c) / (0.25 * n)) < 1] = 40
-    a[np.hypot((x - c) / (0.1 * n), (y - c - 0.1 * n) / (0.1 * n)) < 1] = 1200
-    a[np.hypot(x - c, y - c) > n / 2] = pad
-    return a
+    """test_review22's CT phantom (air in the field of view, a body, a bone rod, ``pad`` outside), smaller."""
+    from tests.test_review22 import _ct as phantom
+
+    return phantom(n=n, nz=nz, pad=pad)
 
 
 def _dicom_series(folder, data, tags=()):
