@@ -1,15 +1,18 @@
 """The wheel works: built from this checkout, installed into a fresh virtual
 environment, and used from a folder outside the checkout.
 
-Marked ``wheel``: part of the default run (about 1.5 minutes on 2 cores, most
+Marked ``wheel``: part of the default run (about a minute on 2 cores, most
 of it ``rcq study --quick``), left out with ``-m 'not wheel'``. It needs
-``python3 -m venv`` and pip's index or cache for the pinned dependencies.
+``python3 -m venv``; the wheel is installed without its dependencies, which
+come from the running environment's site-packages (``run.sh test`` installs
+them into ``.venv-test`` from the pins).
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import site
 import subprocess
 import sys
 from pathlib import Path
@@ -22,7 +25,6 @@ pytestmark = pytest.mark.wheel
 CHECKOUT = Path(__file__).resolve().parents[1]
 IGNORE = shutil.ignore_patterns(".git", ".venv*", "build", "dist", "out", "*.egg-info", "__pycache__",
                                 ".pytest_cache", ".ruff_cache", ".hypothesis", "data")
-NILEARN = "nilearn==0.14.1"  # the MNI152 scan ships in its wheel (run.sh installs it the same way)
 
 
 def _run(argv, cwd, env=None, timeout=600):
@@ -49,8 +51,14 @@ def installed(tmp_path_factory):
     venv = tmp / "venv"
     _run([sys.executable, "-m", "venv", venv], tmp)
     py = venv / "bin" / "python"
-    _run([py, "-m", "pip", "install", "-q", "--disable-pip-version-check", wheel], tmp)
-    _run([py, "-m", "pip", "install", "-q", "--disable-pip-version-check", "--no-deps", NILEARN], tmp)
+    _run([py, "-m", "pip", "install", "-q", "--disable-pip-version-check", "--no-deps", wheel], tmp)
+    # The pinned dependencies are this environment's (run.sh's .venv-test installs them from pyproject.toml's
+    # pins, so that resolution is tested there): its site-packages after the new venv's own, on sys.path by
+    # a .pth file (a plain path line: the folder's own .pth files, an editable rcq's finder among them, are
+    # not run), so the wheel's rcq comes first (asserted below). Installing them afresh took 2 minutes.
+    (site_dir,) = _run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], tmp).stdout.split()
+    deps = [p for p in site.getsitepackages() if os.path.isdir(p)]
+    Path(site_dir, "rcq-test-deps.pth").write_text("".join(f"{p}\n" for p in deps), encoding="utf-8")
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "RCQ_SCENES", "VIRTUAL_ENV")}
     env["XDG_CACHE_HOME"] = str(tmp / "cache")  # the scenes' data made afresh, in a per-user cache
     env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
@@ -82,7 +90,9 @@ def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
     assert (tmp_path / "y.exr").is_file()
 
     # a scan, with a bundled preset (package data of rcq.scan): image and scene file
-    (scan,) = venv.glob("lib/python*/site-packages/nibabel/tests/data/anatomical.nii")
+    import nibabel  # one of the dependencies the venv sees (the installed fixture)
+
+    scan = Path(nibabel.__file__).parent / "tests" / "data" / "anatomical.nii"
     _run([rcq, "render", scan, "-o", "scan.png", "--preset", "mr-t1-brain", "--res", "16"], tmp_path, env)
     assert (tmp_path / "scan.png").stat().st_size > 0
     _run([rcq, "scene", scan, "-o", "scan/scene.xml", "--preset", "ct-bone"], tmp_path, env)
