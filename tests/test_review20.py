@@ -134,21 +134,12 @@ def test_an_orbit_encodes_each_frame_as_it_comes(tmp_path, monkeypatch):
 
     import imageio.v3 as iio
 
-    import rcq.scan.render as rs
 
     anatomical = os.path.join(os.path.dirname(importlib.util.find_spec("nibabel").origin), "tests", "data",
                               "anatomical.nii")
-    alive, counts = set(), []
-    real_turn = rs._turn
+    from tests.test_review26 import _count_alive_frames
 
-    def turn(*a, **k):
-        counts.append(len(alive))
-        frame, took = real_turn(*a, **k)
-        alive.add(id(frame))
-        weakref.finalize(frame, alive.discard, id(frame))
-        return frame, took
-
-    monkeypatch.setattr(rs, "_turn", turn)
+    counts = _count_alive_frames(monkeypatch)  # before each frame's render, how many earlier frames are alive
     out = tmp_path / "turn.mp4"
     assert cli.main(["render", anatomical, "--orbit", "12", "--res", "16", "-q", "-o", str(out)]) == 0
     assert len(counts) == 12 and max(counts) <= 1, counts
