@@ -35,7 +35,8 @@ CASES = [
      (DATA, "integrator.tf_points_alpha")),
     ({"tf": "linear", "tf_points": PTS, "order": "preintegrated"}, 0.0, False, (DATA,)),
     ({"tf": "linear", "tf_points": PTS, "skip_gaps": 3}, 0.0, False, (DATA,)),
-    ({"tf": "linear", "tf_points": PTS, "every_gap": True}, 0.0, False, (DATA,)),  # the lazy walk: a loop
+    # the lazy walk: a loop inside the loop, over block flags only (symbolic, unlike the shadow march)
+    ({"tf": "linear", "tf_points": PTS, "every_gap": True}, 0.0, False, (DATA,)),
 ]
 
 

@@ -67,12 +67,13 @@ class MarchPlan:
 
     @property
     def nested_loops(self) -> bool:
-        """Whether the march's loop body holds a loop of its own: single scattering's shadow march, or the
-        lazy walk to the next gap (:attr:`rcq.march.skip.Skipper.every_gap`). Dr.Jit's forward-mode AD
-        of a symbolic loop holding another fails there ("tried to forward-propagate derivatives across
-        edge ... outside of the current dr.isolate_grad() scope", Dr.Jit 1.5.0): forward mode runs such a
-        march as an evaluated loop."""
-        return self.source is not None or (self.skipper is not None and bool(getattr(self.skipper, "every_gap", False)))
+        """Whether the march's loop body holds a loop that reads the differentiated parameters: single
+        scattering's shadow march. Dr.Jit's forward-mode AD of a symbolic loop holding such a loop fails
+        ("tried to forward-propagate derivatives across edge ... outside of the current dr.isolate_grad()
+        scope", Dr.Jit 1.5.0): forward mode runs that march as an evaluated loop. The lazy gap walk
+        (:attr:`rcq.march.skip.Skipper.every_gap`), a loop over the block flags alone, differentiates
+        forward in the symbolic loop (``tests/test_forward_mode.py``)."""
+        return self.source is not None
 
 
 def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool, preintegrated: bool,
