@@ -30,6 +30,19 @@ in a pixel where the rare outcome never happened, although its true variance
 is not 0; t would then be unbounded. ``floor`` is the smallest step one
 sample can make in the reference's mean (e.g. ``L_max / total spp``); its
 square is added to every standard error squared.
+
+**Degrees of freedom with a floor.** The Welch-Satterthwaite degrees of freedom are those of the *estimated*
+part :math:`\hat v = s_a^2/B_a + s_b^2/B_b` alone,
+:math:`\nu = \hat v^2 / (\frac{(s_a^2/B_a)^2}{B_a-1} + \frac{(s_b^2/B_b)^2}{B_b-1})`, at least
+:math:`\min(B_a, B_b) - 1`. Since :math:`|t| = |\Delta| / \sqrt{\hat v + f^2} \le |\Delta| / \sqrt{\hat v}`
+and the right side is Welch's statistic, :math:`P(|t| > x) \le P(|t_\nu| > x)`: the floor makes the test
+conservative, never liberal. Counting :math:`f^2` in the plug-in formula's numerator, as the test did
+before, gave a pixel whose few batches *happened* to agree closely (its :math:`\hat v` far below the
+true variance, so :math:`f^2` dominated) many degrees of freedom, i.e. a thin t tail, exactly where the
+spread was least known. Measured on a 48x36 absorbing slab (volpath 6 x 64 spp, raycast 4 x 32, groups
+drawn from 120 volpath and 40 raycast batches): the per-pixel test failed 17.5 % of agreeing groups
+(level 1 %), 30 % at 6 x 16 spp; with the estimated part's degrees of freedom 0.3 % and 0 %, while a
+1 % bias of the medium's pixels still fails 99 % of groups (image mean) and a 2 % one all.
 """
 
 from __future__ import annotations
@@ -71,9 +84,11 @@ def welch_t(a: np.ndarray, b: np.ndarray, floor: float = 0.0):
     vb = b.var(axis=0, ddof=1) / nb
     se2 = va + vb + floor**2
     diff = a.mean(axis=0) - b.mean(axis=0)
+    est = va + vb  # the estimated part of se2: the floor is a constant, known, and brings no degrees of freedom
     with np.errstate(divide="ignore", invalid="ignore"):
         t = diff / np.sqrt(se2)
-        dof = np.maximum(se2**2 / (va**2 / (na - 1) + vb**2 / (nb - 1)), min(na, nb) - 1)
+        dof = np.maximum(est**2 / (va**2 / (na - 1) + vb**2 / (nb - 1)), min(na, nb) - 1)
+    dof = np.where(est > 0, dof, min(na, nb) - 1)
     return t, dof, diff, se2
 
 
