@@ -5,6 +5,7 @@ the user did, what happened before and what happens now, with the numbers."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from rcq.analysis import stats
 
@@ -58,3 +59,66 @@ def test_welch_degrees_of_freedom_ignore_the_floor():
     _, dof0, _, _ = stats.welch_t(a, b, floor=0.0)
     assert np.allclose(dof, dof0)
 
+
+def _film_scene(tmp_path, pixel_format: str) -> str:
+    """The bundled demo with its film's ``pixel_format`` set, written beside the user's files."""
+    from pathlib import Path
+
+    from tests.conftest import scene_path
+
+    text = Path(scene_path("demo.xml")).read_text(encoding="utf-8")
+    text = text.replace('<rfilter type="box"/>',
+                        f'<rfilter type="box"/><string name="pixel_format" value="{pixel_format}"/>')
+    text = text.replace('value="data/demo.vol"', f'value="{scene_path("data/demo.vol")}"')
+    path = tmp_path / f"demo_{pixel_format}.xml"
+    path.write_text(text, encoding="utf-8")
+    return str(path)
+
+
+@pytest.mark.parametrize("pixel_format, channels", [("luminance_alpha", ["A", "Y", "opacity"]),
+                                                    ("rgba", ["A", "B", "G", "R", "opacity"]),
+                                                    ("luminance", ["Y", "opacity"])])
+def test_sweep_names_its_exr_channels_as_the_film_does(tmp_path, capsys, pixel_format, channels):
+    """The user sweeps a scene whose film is ``luminance_alpha`` (or ``rgba``, or ``luminance``) with the
+    opacity AOV, ``rcq sweep demo_luminance_alpha.xml --param f=1,2 --param opacity_aov=true --reference f=8
+    -D res=16 -o sw``, and reads the EXRs with OpenEXR. Before: the luminance_alpha film's Y, A, opacity were
+    written as channels R, G, B (a reader saw a colour picture: G the film's alpha, B the opacity), the rgba
+    film's R, G, B, A, opacity as R, G, B, C3, C4, the luminance film's Y, opacity as Y, A (the opacity taken
+    for an alpha, unmarked); and the sweep's numbers averaged the alpha and opacity in as colour: measured
+    on luminance_alpha at 16^2, mean_abs_diff 2.62e-5 (Y, A and opacity averaged) and rmse_vs_reference
+    0.544 (the alpha and the opacity taken against the reference's Y) where Y alone gives 5.14e-5 and
+    4.75e-5; the PNG coloured. Now the channels carry the film's names, as ``rcq render``'s EXR
+    does (Y, A, opacity; R, G, B, A, opacity; Y, opacity), and the numbers are those of the colour alone,
+    recomputed here from the EXRs."""
+    import json
+
+    import OpenEXR
+
+    from rcq import cli
+    from rcq.io import images
+
+    out = tmp_path / "sw"
+    argv = ["sweep", _film_scene(tmp_path, pixel_format), "--param", "f=1,2", "--param", "opacity_aov=true",
+            "--reference", "f=8", "-D", "res=16", "-o", str(out), "-q"]
+    assert cli.main(argv) == 0, capsys.readouterr()
+    rec = json.loads((out / "results.json").read_text(encoding="utf-8"))["records"]
+    imgs = {}
+    for r in rec:
+        with OpenEXR.File(str(out / f"{r['name']}.exr")) as f:
+            ch = {k: np.asarray(v.pixels, np.float64) for k, v in f.channels().items()}
+        flat = {}
+        for k, v in ch.items():  # OpenEXR groups R, G, B, A as one RGBA
+            flat.update({c: v[..., i] for i, c in enumerate(k)} if v.ndim == 3 else {k: v})
+        assert sorted(flat) == channels, (r["name"], sorted(flat))
+        imgs[r["name"]] = np.stack([flat[c] for c in (["Y"] if "Y" in flat else ["R", "G", "B"])], axis=-1)
+        assert np.all((flat["opacity"] >= 0) & (flat["opacity"] <= 1))
+    ref = images.colour(images.read_exr(str(out / "reference.exr"))).astype(np.float64)
+    second = rec[1]
+    d = np.abs(imgs[second["name"]] - imgs[rec[0]["name"]])
+    assert np.isclose(second["mean_abs_diff"], d.mean(), rtol=1e-6), (second["mean_abs_diff"], d.mean())
+    assert np.isclose(second["max_abs_diff"], d.max(), rtol=1e-6)
+    e = imgs[second["name"]] - ref
+    assert np.isclose(second["rmse_vs_reference"], np.sqrt(np.mean(e * e)), rtol=1e-6)
+    png = np.asarray(__import__("matplotlib.image", fromlist=["imread"]).imread(str(out / f"{second['name']}.png")))
+    if "Y" in channels:  # the PNG of a grey film is grey
+        assert np.array_equal(png[..., 0], png[..., 1]) and np.array_equal(png[..., 1], png[..., 2])

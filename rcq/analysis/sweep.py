@@ -172,7 +172,28 @@ def render_combination(spec: dict) -> dict:
     if spec.get("old_key") == key:
         return {"key": key}
     img, first, warm = _render_twice(scene, spec["spp"], spec["seed"])
-    return {"key": key, "img": img, "first": first, "warm": warm, "opacity_alpha": _opacity_alpha(scene, img)}
+    bitmap = scene.sensors()[0].film().bitmap()
+    names = [bitmap.struct_()[i].name for i in range(bitmap.channel_count())]
+    return {"key": key, "img": img, "first": first, "warm": warm, "opacity_alpha": _opacity_alpha(scene, img),
+            "names": names if len(names) == img.shape[-1] else None}
+
+
+def _write(exr: str, png: str, img, out: dict):
+    """Write a render's EXR and PNG as ``rcq render`` does: Y, RGB, RGBA (R, G, B and the opacity AOV marked
+    so) by OpenEXR's usual names, other layouts by the film's channel names (a ``luminance_alpha`` film with
+    the opacity AOV: Y, A, opacity; ``rgba`` with it: R, G, B, A, opacity; where these were written as R, G,
+    B and R, G, B, C3, C4); returns the image's colour as :func:`rcq.io.images.read_exr` reads it back."""
+    names = out.get("names")
+    c = img.shape[-1]
+    plain = names is None or (c in (1, 3, 4) and (c != 3 or names == ["R", "G", "B"]
+                                                  or names == ["X", "Y", "Z"]))  # XYZ: as before
+    if plain:
+        io.write_exr(exr, img, opacity_alpha=out.get("opacity_alpha", False))
+    else:
+        io.write_exr(exr, img, names)
+    shown = img if plain or names[0] != "Y" else img[..., :1]  # Y, A, opacity: the picture is Y
+    io.write_png(png, shown)
+    return shown
 
 
 def _opacity_alpha(scene, img) -> bool:
@@ -548,9 +569,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 if "img" not in out:
                     progress(f"reference {config_name(reference)}: done before, kept")
                 else:
-                    ref_img = out["img"]
-                    io.write_exr(ref_exr, ref_img, opacity_alpha=out.get("opacity_alpha", False))
-                    io.write_png(os.path.join(out_dir, "reference.png"), ref_img)
+                    ref_img = _write(ref_exr, os.path.join(out_dir, "reference.png"), out["img"], out)
                     with io.atomic_path(ref_rec, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
                         json.dump({"config": dict(reference), "name": "reference", "first_s": out["first"],
                                    "seconds": out["warm"], "key": out["key"], "key_digest": digest(out["key"])},
@@ -577,8 +596,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     else:
                         rendered += 1
                         first, warm = out["first"], out["warm"]
-                        io.write_exr(exr, img, opacity_alpha=out.get("opacity_alpha", False))
-                        io.write_png(os.path.join(out_dir, name + ".png"), img)
+                        img = _write(exr, os.path.join(out_dir, name + ".png"), img, out)  # its colour
                         record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
                                   "key_digest": digest(key)}
                         # The record last: an image counts as done only once its record holds its key.
