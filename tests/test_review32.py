@@ -122,3 +122,140 @@ def test_sweep_names_its_exr_channels_as_the_film_does(tmp_path, capsys, pixel_f
     png = np.asarray(__import__("matplotlib.image", fromlist=["imread"]).imread(str(out / f"{second['name']}.png")))
     if "Y" in channels:  # the PNG of a grey film is grey
         assert np.array_equal(png[..., 0], png[..., 1]) and np.array_equal(png[..., 1], png[..., 2])
+
+
+def _png_chunk(tag: bytes, data: bytes) -> bytes:
+    import struct
+    import zlib
+
+    return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+
+def _png16(path, a, key=None) -> None:
+    """A 16-bit PNG of ``a`` (grey (H, W) or RGB (H, W, 3) uint16, Sub-filtered rows) with a tRNS key."""
+    import struct
+    import zlib
+
+    a = np.asarray(a, np.uint16)
+    ctype = 0 if a.ndim == 2 else 2
+    h, w = a.shape[:2]
+    bpp = 2 if ctype == 0 else 6
+    rows = []
+    for y in range(h):  # filter 1 (Sub): each byte minus the byte one pixel to its left, as encoders write
+        raw = np.frombuffer(a[y].astype(">u2").tobytes(), np.uint8).astype(np.int16)
+        sub = raw.copy()
+        sub[bpp:] -= raw[:-bpp]
+        rows.append(b"\x01" + (sub % 256).astype(np.uint8).tobytes())
+    out = b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, ctype, 0, 0, 0))
+    if key is not None:
+        out += _png_chunk(b"tRNS", struct.pack(">" + "H" * (1 if ctype == 0 else 3), *np.atleast_1d(key)))
+    with open(path, "wb") as fh:
+        fh.write(out + _png_chunk(b"IDAT", zlib.compress(b"".join(rows))) + _png_chunk(b"IEND", b""))
+
+
+def _srgb_linear(x):
+    x = np.asarray(x, np.float64)
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
+def _targets(path, w, h, black_background=True):
+    import mitsuba as mi
+
+    from rcq.analysis.fit import read_targets
+
+    sensor = mi.load_dict({"type": "perspective", "film": {"type": "hdrfilm", "width": w, "height": h}})
+    return read_targets([str(path)], [sensor], black_background=black_background)[0]
+
+
+def test_fit_reads_16_bit_png_targets_whole_and_their_transparent_key(tmp_path):
+    """The user gives ``rcq fit`` a 16-bit PNG target with a transparent colour (a tRNS key) on a scene with a
+    black background. Before: Pillow (so imageio) keeps 8 of the 16 bits and compares the key with those: an
+    RGB key (5, 6, 7) made every pixel (1285, 1542, 1799) transparent (its high bytes are 5, 6, 7: the target
+    black there) and left the keyed pixel opaque; a grey key was dropped (the keyed pixel read as grey
+    123/65535). And every 16-bit RGB target lost its low 8 bits (values off by up to 0.4 % of full scale).
+    Now 16-bit RGB PNGs are decoded whole (the ffmpeg of imageio-ffmpeg, a dependency) and both keys compare
+    with the 16-bit values: the keyed pixel alone is black, the others equal the sRGB curve of value / 65535
+    (within 1e-6)."""
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 65536, (5, 7, 3)).astype(np.uint16)
+    a[0, 0] = (5, 6, 7)
+    a[0, 1] = (1285, 1542, 1799)  # the key's high bytes, not the key
+    _png16(tmp_path / "rgb16.png", a, key=(5, 6, 7))
+    t = _targets(tmp_path / "rgb16.png", 7, 5)
+    expect = _srgb_linear(a / 65535.0)
+    expect[0, 0] = 0.0
+    assert np.allclose(t, expect, atol=1e-6), float(np.abs(t - expect).max())
+    g = np.full((3, 4), 40000, np.uint16)
+    g[1, 2] = 123
+    _png16(tmp_path / "g16.png", g, key=123)
+    t = _targets(tmp_path / "g16.png", 4, 3)[..., 0]
+    expect = _srgb_linear(g / 65535.0)
+    expect[1, 2] = 0.0
+    assert np.allclose(t, expect, atol=1e-6), t
+    # without a black background the key is a cut-out, refused as any transparent target is
+    with pytest.raises(Exception, match="not fully opaque"):
+        _targets(tmp_path / "g16.png", 4, 3, black_background=False)
+
+
+def _icc_rgb(r, g, b, desc: str) -> bytes:
+    """A matrix/TRC RGB display profile (ICC v2): colorants ``r``, ``g``, ``b`` (XYZ, D50) and the sRGB tone
+    curve (parametric curve type 3)."""
+    import struct
+
+    def s15(x):
+        return struct.pack(">i", int(round(x * 65536)))
+
+    def xyz(v):
+        return b"XYZ " + b"\0" * 4 + b"".join(s15(c) for c in v)
+
+    d = desc.encode("ascii") + b"\0"
+    tdesc = b"desc" + b"\0" * 4 + struct.pack(">I", len(d)) + d + b"\0" * 8 + b"\0" * 3 + b"\0" * 67
+    para = b"para" + b"\0" * 4 + struct.pack(">HH", 3, 0) + b"".join(
+        s15(v) for v in (2.4, 1 / 1.055, 0.055 / 1.055, 1 / 12.92, 0.04045))
+    tags = [(b"desc", tdesc), (b"wtpt", xyz((0.9642, 1.0, 0.8249))), (b"rXYZ", xyz(r)), (b"gXYZ", xyz(g)),
+            (b"bXYZ", xyz(b)), (b"rTRC", para), (b"gTRC", para), (b"bTRC", para),
+            (b"cprt", b"text" + b"\0" * 4 + b"none\0")]
+    off, table, body = 128 + 4 + 12 * len(tags), b"", b""
+    for sig, data in tags:
+        body += b"\0" * (-(off + len(body)) % 4)
+        table += sig + struct.pack(">II", off + len(body), len(data))
+        body += data
+    header = (struct.pack(">I", off + len(body)) + b"lcms" + struct.pack(">I", 0x02100000) + b"mntrRGB XYZ "
+              + struct.pack(">6H", 2026, 12, 15, 0, 0, 0) + b"acspAPPL" + b"\0" * 24 + s15(0.9642) + s15(1.0)
+              + s15(0.8249) + b"lcms" + b"\0" * 44)
+    assert len(header) == 128
+    return header + struct.pack(">I", len(tags)) + table + body
+
+
+#: Display P3's colorants adapted to D50 (Apple's profile) and P3-D65 to sRGB-D65, linear
+P3_D50 = ((0.515102, 0.241196, -0.001053), (0.291965, 0.692236, 0.041885), (0.157153, 0.066574, 0.784378))
+P3_TO_SRGB = np.array([[1.2249, -0.2247, 0.0], [-0.0420, 1.0419, 0.0], [-0.0197, -0.0786, 1.0979]])
+
+
+def test_fit_converts_a_display_p3_target_to_srgb(tmp_path):
+    """The user's target is a Display P3 PNG (a phone's or a Mac's screenshot: an ICC profile in its iCCP
+    chunk). Before: the profile was ignored silently, the P3 numbers read as sRGB: a P3 (200, 100, 50) became
+    linear (0.578, 0.127, 0.032) where it is (0.679, 0.109, 0.014) in sRGB, R 15 % low. Now the picture is
+    converted to sRGB with Pillow's ImageCms (measured within 0.0010 of the matrix conversion, the
+    8-bit rounding) and a warning says so; a PNG carrying an sRGB profile is read as before, silently; an
+    RGBA one keeps its alpha."""
+    import warnings
+
+    from PIL import Image, ImageCms
+
+    c = np.array([200, 100, 50], np.uint8)
+    expect = P3_TO_SRGB @ _srgb_linear(c / 255.0)
+    rgba = np.zeros((3, 4, 4), np.uint8)
+    rgba[...] = (*c, 255)
+    rgba[0, 0, 3] = 0
+    Image.fromarray(rgba).save(tmp_path / "p3.png", icc_profile=_icc_rgb(*P3_D50, "Display P3 (test)"))
+    with pytest.warns(UserWarning, match="Display P3 .test.* converted to sRGB"):
+        t = _targets(tmp_path / "p3.png", 4, 3)
+    assert np.allclose(t[1, 1], expect, atol=2e-3), (t[1, 1], expect)
+    assert np.all(t[0, 0] == 0) and np.allclose(t[2, 3], t[1, 1])
+    srgb = ImageCms.ImageCmsProfile(ImageCms.createProfile("sRGB")).tobytes()
+    Image.fromarray(rgba[..., :3]).save(tmp_path / "srgb.png", icc_profile=srgb)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        t = _targets(tmp_path / "srgb.png", 4, 3)
+    assert np.allclose(t, _srgb_linear(c / 255.0), atol=1e-7)

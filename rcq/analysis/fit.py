@@ -139,20 +139,120 @@ def _refuse_transparent(path: str, alpha, top, what: str,
                           f"over that background first, {instead}")
 
 
+def _png_format(path: str):
+    """A PNG's (bit depth, colour type) from its IHDR; None for another file."""
+    with open(path, "rb") as fh:
+        head = fh.read(26)
+    if len(head) < 26 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    return head[24], head[25]
+
+
+def _read_rgb48(path: str, size) -> np.ndarray:
+    """A 16-bit RGB PNG's pixels as uint16 (H, W, 3), every bit: Pillow (so imageio and matplotlib) keeps the
+    high 8 bits of each; the ffmpeg inside imageio-ffmpeg's wheel (a dependency) decodes them whole."""
+    import subprocess
+
+    import imageio_ffmpeg
+
+    w, h = size
+    run = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-i", path, "-frames:v", "1", "-f",
+                          "rawvideo", "-pix_fmt", "rgb48le", "-"], capture_output=True, check=False)
+    if run.returncode != 0 or len(run.stdout) != w * h * 6:
+        raise OptionError(f"fit: target image {path!r}: a 16-bit RGB PNG that ffmpeg could not decode "
+                          f"({run.stderr.decode(errors='replace').strip()[-200:] or 'no pixels'}); save it as an "
+                          "EXR or an 8-bit PNG")
+    return np.frombuffer(run.stdout, "<u2").reshape(h, w, 3).copy()
+
+
+def _srgb_profile(icc: bytes):
+    """(is it sRGB, its description, its colour space) of an embedded ICC profile; None where Pillow's
+    ImageCms (littlecms) is missing or cannot read it. sRGB: named so, or R, G, B colorants within 2e-3 of
+    sRGB's (the tone curve taken as sRGB's)."""
+    import io as _io
+
+    try:
+        from PIL import ImageCms
+
+        prof = ImageCms.ImageCmsProfile(_io.BytesIO(icc))
+    except Exception:  # noqa: BLE001 - no littlecms, or a damaged profile
+        return None
+    desc = (ImageCms.getProfileDescription(prof) or "").strip()
+    space = (prof.profile.xcolor_space or "").strip()
+    if "srgb" in desc.lower():
+        return True, desc, space
+    ref = ImageCms.ImageCmsProfile(ImageCms.createProfile("sRGB")).profile
+    try:
+        same = all(np.allclose(getattr(prof.profile, c)[0], getattr(ref, c)[0], atol=2e-3)
+                   for c in ("red_colorant", "green_colorant", "blue_colorant"))
+    except (TypeError, ValueError):  # no colorants: not a matrix RGB profile
+        same = False
+    return same, desc, space
+
+
+def _to_srgb(path: str, a: np.ndarray, icc: bytes) -> np.ndarray:
+    """``a`` (8-bit RGB or RGBA, as read) from its embedded ICC profile to sRGB (Pillow's ImageCms, relative
+    colorimetric: colours outside sRGB clipped), with a warning; a profile it cannot apply (no littlecms,
+    16 bits, grey, CMYK) is named in a warning and the pixels read as sRGB."""
+    import warnings
+
+    known = _srgb_profile(icc)
+    if known is not None and known[0]:
+        return a
+    name = f"{known[1]!r} ({known[2]})" if known else "(unreadable, or Pillow without littlecms)"
+    if known is None or known[2] != "RGB" or a.dtype != np.uint8 or a.shape[2] not in (3, 4):
+        warnings.warn(f"fit: target image {path!r} carries the ICC colour profile {name}, which rcq cannot "
+                      "apply here: its pixels are read as sRGB; convert the image to sRGB first (or save an EXR)",
+                      stacklevel=3)
+        return a
+    import io as _io
+
+    from PIL import Image, ImageCms
+
+    mode = "RGBA" if a.shape[2] == 4 else "RGB"
+    src, dst = ImageCms.ImageCmsProfile(_io.BytesIO(icc)), ImageCms.createProfile("sRGB")
+    out = np.asarray(ImageCms.profileToProfile(Image.fromarray(np.ascontiguousarray(a), mode), src, dst,
+                                               outputMode=mode))
+    if mode == "RGBA":
+        out = np.concatenate([out[..., :3], a[..., 3:]], axis=2)  # the alpha as stored
+    warnings.warn(f"fit: target image {path!r} carries the ICC colour profile {name}: converted to sRGB "
+                  "(Pillow's ImageCms, relative colorimetric; colours outside sRGB clipped, 8 bits)", stacklevel=3)
+    return out
+
+
 def _read_srgb(path: str, black_background: bool = False) -> np.ndarray:
     import imageio.v3 as iio
     from PIL import Image
 
     with Image.open(path) as im:  # a PNG's transparent colour (tRNS: a palette's or an RGB/grey key), which
-        keyed = im.mode in ("P", "L", "RGB") and im.info.get("transparency") is not None  # imageio drops
-        grey = im.mode == "L"
-    # rotate: the picture as viewers show it, turned by its EXIF Orientation (a phone's JPEG is stored sideways)
-    a = np.asarray(iio.imread(path, rotate=True, **({"mode": "LA" if grey else "RGBA"} if keyed else {})))
+        key = im.info.get("transparency")
+        keyed = im.mode in ("P", "L", "RGB", "I;16") and key is not None  # imageio drops
+        grey, size, icc = im.mode in ("L", "I;16"), im.size, im.info.get("icc_profile")
+        gamma = None if icc or "srgb" in im.info else im.info.get("gamma")
+    if _png_format(path) == (16, 2):  # 16-bit RGB: all its bits, and a tRNS key compared with them
+        a = _read_rgb48(path, size)
+        if keyed:
+            a = np.concatenate([a, np.where(np.all(a == np.asarray(key), axis=-1), 0, 65535)[..., None]],
+                               axis=2).astype(np.uint16)
+    elif keyed and grey and _png_format(path) == (16, 0):  # 16-bit grey: imageio gives it whole, the key dropped
+        a = np.asarray(iio.imread(path, rotate=True)).astype(np.uint16)
+        a = np.stack([a, np.where(a == int(key), 0, 65535).astype(np.uint16)], axis=-1)
+    else:
+        # rotate: the picture as viewers show it, turned by its EXIF Orientation (a phone's JPEG is stored sideways)
+        a = np.asarray(iio.imread(path, rotate=True, **({"mode": "LA" if grey else "RGBA"} if keyed else {})))
     if a.ndim == 3 and a.shape[2] == 4 and os.path.splitext(path)[1].lower() in (".jpg", ".jpeg"):
         # a CMYK JPEG (no JPEG has alpha): its C, M, Y, K as R, G, B
         a = np.asarray(iio.imread(path, mode="RGB", rotate=True))
     if a.ndim == 2:  # grey: one channel, Y
         a = a[..., None]
+    if icc:  # a Display P3 or Adobe RGB picture: its numbers are not sRGB's
+        a = _to_srgb(path, a, icc)
+    elif gamma is not None and abs(float(gamma) - 1 / 2.2) > 0.01:
+        import warnings
+
+        warnings.warn(f"fit: target image {path!r} states a gamma of {float(gamma):.4g} (its PNG gAMA chunk; "
+                      "sRGB is about 0.4545): rcq reads PNG and JPEG pixels as sRGB; save the target as sRGB or "
+                      "as an EXR", stacklevel=2)
     # full scale: a 1-bit PNG comes as bool (white True), an 8-bit one as uint8, a 16-bit one as uint16
     top = {np.dtype(bool): 1, np.dtype(np.uint8): 255, np.dtype(np.uint16): 65535}.get(a.dtype)
     if top is None:
