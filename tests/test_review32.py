@@ -48,6 +48,32 @@ def test_compare_per_pixel_test_holds_its_level_with_few_batches():
         assert caught >= 0.95, f"a {bias:.0%} bias passed {1 - caught:.0%} of the seeds"
 
 
+def test_compare_quick_on_the_bundled_absorb_scene_agrees():
+    """``rcq compare absorb --quick -o DIR`` (the bundled scene, README's example, at the default --res 48):
+    before, exit 1, ``FAIL: raycast and volpath disagree``, p(pixel, Sidak) = 0.000296 (max|t| 7.82 over 1899
+    values; p(sum t^2) 0.999, p(image mean) 0.521: nothing else saw a difference). The same batches as
+    compare's (volpath 6 x 64 spp from seed 10000, raycast at f = 16 without termination 4 x 32 spp from
+    seed 0): now p(pixel, Sidak) = 0.246, "agree"."""
+    import mitsuba as mi
+
+    from rcq.analysis.batches import render_batches
+    from rcq.analysis.compare import sample_bound
+    from rcq.io.scene import load_scene_with
+    from tests.conftest import scene_path
+
+    scene = load_scene_with(scene_path("absorb.xml"), {}, size=48)
+    probe = mi.load_dict({"type": "raycast"})
+    grids = probe.renderer.grids(scene)
+    probe.renderer.options = probe.renderer.options.with_(samples_per_voxel=16.0, termination=0.0)
+    volpath = mi.load_dict({"type": "volpath", "max_depth": -1, "hide_emitters": False})
+    vp = render_batches(scene, volpath, batches=6, spp=64, seed0=10_000)
+    rc = render_batches(scene, probe, batches=4, spp=32, seed0=0)
+    floor = max(sample_bound(scene, g) for g in grids) / (6 * 64)
+    verdict, _ = stats.agreement(rc, vp, alpha=0.01, floor=floor)
+    assert verdict.passed and verdict.p_pixel > 0.05, verdict
+    assert verdict.pixels > 1800 and verdict.max_abs_t > 5, verdict  # the pixel that failed is still tested
+
+
 def test_welch_degrees_of_freedom_ignore_the_floor():
     """The degrees of freedom are the estimated variances' alone: a floor far above the spread leaves
     them at Welch's value (here B - 1 = 5 with one side exact), where before it raised them towards 1e6."""
