@@ -285,3 +285,41 @@ def test_fit_converts_a_display_p3_target_to_srgb(tmp_path):
         warnings.simplefilter("error")
         t = _targets(tmp_path / "srgb.png", 4, 3)
     assert np.allclose(t, _srgb_linear(c / 255.0), atol=1e-7)
+
+
+def test_sweep_of_an_xyz_film_keeps_x_y_z_and_measures_in_srgb(tmp_path, capsys):
+    """The user sweeps a scene whose film is ``pixel_format="xyz"``: ``rcq sweep demo_xyz.xml --param f=1,2
+    --reference f=8 -D res=16 -o sw``. Before: the EXRs held X, Y, Z under the names R, G, B (``rcq render``
+    writes X, Y, Z), the PNGs showed X, Y, Z as sRGB (off by up to 33/255 in R against the rgb film's PNG,
+    6.6/255 on average) and the numbers were XYZ differences (mean_abs_diff 6.20e-5 where the rgb film's
+    sweep says 6.89e-5). Now the EXRs carry X, Y, Z as rcq render's, and the PNGs and numbers are of the
+    linear sRGB image (the rgb film's sweep: the same PNG, mean_abs_diff 6.885e-5 within 1e-5 relative);
+    recomputed here from the EXRs with the XYZ-to-sRGB matrix."""
+    import json
+
+    import matplotlib.image as mpimg
+    import OpenEXR
+
+    from rcq import cli
+    from rcq.io import images
+
+    out = tmp_path / "sw"
+    argv = ["sweep", _film_scene(tmp_path, "xyz"), "--param", "f=1,2", "--reference", "f=8", "-D", "res=16",
+            "-o", str(out), "-q"]
+    assert cli.main(argv) == 0, capsys.readouterr()
+    rec = json.loads((out / "results.json").read_text(encoding="utf-8"))["records"]
+
+    def rgb(name):
+        with OpenEXR.File(str(out / f"{name}.exr")) as f:
+            ch = f.channels()
+            assert sorted(ch) == ["X", "Y", "Z"], sorted(ch)
+            xyz = np.stack([np.asarray(ch[c].pixels, np.float64) for c in "XYZ"], axis=-1)
+        return xyz @ images.XYZ_TO_SRGB.T
+
+    first, second, ref = rgb(rec[0]["name"]), rgb(rec[1]["name"]), rgb("reference")
+    d = np.abs(second - first)
+    assert np.isclose(rec[1]["mean_abs_diff"], d.mean(), rtol=1e-5), (rec[1]["mean_abs_diff"], d.mean())
+    assert np.isclose(rec[1]["max_abs_diff"], d.max(), rtol=1e-5)
+    assert np.isclose(rec[1]["rmse_vs_reference"], np.sqrt(np.mean((second - ref) ** 2)), rtol=1e-5)
+    png = np.round(mpimg.imread(str(out / f"{rec[0]['name']}.png"))[..., :3] * 255).astype(int)
+    assert np.abs(png - images.srgb8(first.astype(np.float32)).astype(int)).max() <= 1

@@ -185,8 +185,12 @@ def _write(exr: str, png: str, img, out: dict):
     B and R, G, B, C3, C4); returns the image's colour as :func:`rcq.io.images.read_exr` reads it back."""
     names = out.get("names")
     c = img.shape[-1]
-    plain = names is None or (c in (1, 3, 4) and (c != 3 or names == ["R", "G", "B"]
-                                                  or names == ["X", "Y", "Z"]))  # XYZ: as before
+    if names is not None and names[:3] == ["X", "Y", "Z"]:  # an xyz film: its EXR as rcq render's, X, Y, Z
+        io.write_exr(exr, img, names)
+        shown = io.xyz_to_rgb(img)[..., :3]  # the PNG and the numbers in linear sRGB, as _read_exr gives it
+        io.write_png(png, shown)
+        return shown
+    plain = names is None or (c in (1, 3, 4) and (c != 3 or names == ["R", "G", "B"]))
     if plain:
         io.write_exr(exr, img, opacity_alpha=out.get("opacity_alpha", False))
     else:
@@ -194,6 +198,20 @@ def _write(exr: str, png: str, img, out: dict):
     shown = img if plain or names[0] != "Y" else img[..., :1]  # Y, A, opacity: the picture is Y
     io.write_png(png, shown)
     return shown
+
+
+def _read_exr(path: str) -> np.ndarray:
+    """:func:`rcq.io.images.read_exr`, but an xyz film's EXR (channels X, Y, Z, as ``rcq render`` and the sweep
+    write it) as linear sRGB R, G, B: the sweep's differences and PNGs are in sRGB whatever the film."""
+    if os.path.isfile(path):
+        import OpenEXR
+
+        with OpenEXR.File(path) as f:
+            ch = f.channels()
+            if {"X", "Y", "Z"} <= set(ch) and not {"R", "G", "B", "RGB", "RGBA"} & set(ch):
+                xyz = np.stack([np.asarray(ch[c].pixels, np.float32) for c in "XYZ"], axis=-1)
+                return io.xyz_to_rgb(xyz)
+    return io.read_exr(path)
 
 
 def _opacity_alpha(scene, img) -> bool:
@@ -478,7 +496,7 @@ def _damaged(exr: str, png: str) -> str | None:
     PNG, if gone, written again from it (review20: a resume kept an EXR it could not read and failed on it at
     the end, every rerun alike, and left a removed PNG missing)."""
     try:
-        img = io.read_exr(exr)
+        img = _read_exr(exr)
     except Exception as exc:  # noqa: BLE001 - OpenEXR raises plain exceptions
         return str(exc) or type(exc).__name__
     if not os.path.isfile(png):
@@ -562,7 +580,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 unreadable = None
                 if "img" not in out:
                     try:
-                        ref_img = io.read_exr(ref_exr)
+                        ref_img = _read_exr(ref_exr)
                     except Exception as exc:  # noqa: BLE001 - cut short, not an EXR: rendered here again
                         unreadable = str(exc) or type(exc).__name__
                         out = render_combination(spec(dict(reference)))
@@ -707,7 +725,7 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
             mask = (masks or {}).get(values)
             if mask is not None:
                 record["medium_share"] = float(mask.mean())
-            img = io.read_exr(os.path.join(out_dir, record["name"] + ".exr"))
+            img = _read_exr(os.path.join(out_dir, record["name"] + ".exr"))
             shown = fv in shown_first and tuple(rest) in shown_rows
             if shown:
                 thumbs[values] = thumbnail(img)
