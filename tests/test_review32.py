@@ -158,14 +158,16 @@ def _png_chunk(tag: bytes, data: bytes) -> bytes:
 
 
 def _png16(path, a, key=None) -> None:
-    """A 16-bit PNG of ``a`` (grey (H, W) or RGB (H, W, 3) uint16, Sub-filtered rows) with a tRNS key."""
+    """A 16-bit PNG of ``a`` (grey (H, W), grey + alpha, RGB or RGBA (H, W, C) uint16, Sub-filtered rows)
+    with a tRNS key (grey or RGB)."""
     import struct
     import zlib
 
     a = np.asarray(a, np.uint16)
-    ctype = 0 if a.ndim == 2 else 2
+    c = 1 if a.ndim == 2 else a.shape[2]
+    ctype = {1: 0, 2: 4, 3: 2, 4: 6}[c]
     h, w = a.shape[:2]
-    bpp = 2 if ctype == 0 else 6
+    bpp = 2 * c
     rows = []
     for y in range(h):  # filter 1 (Sub): each byte minus the byte one pixel to its left, as encoders write
         raw = np.frombuffer(a[y].astype(">u2").tobytes(), np.uint8).astype(np.int16)
@@ -198,10 +200,10 @@ def test_fit_reads_16_bit_png_targets_whole_and_their_transparent_key(tmp_path):
     black background. Before: Pillow (so imageio) keeps 8 of the 16 bits and compares the key with those: an
     RGB key (5, 6, 7) made every pixel (1285, 1542, 1799) transparent (its high bytes are 5, 6, 7: the target
     black there) and left the keyed pixel opaque; a grey key was dropped (the keyed pixel read as grey
-    123/65535). And every 16-bit RGB target lost its low 8 bits (values off by up to 0.4 % of full scale).
-    Now 16-bit RGB PNGs are decoded whole (the ffmpeg of imageio-ffmpeg, a dependency) and both keys compare
-    with the 16-bit values: the keyed pixel alone is black, the others equal the sRGB curve of value / 65535
-    (within 1e-6)."""
+    123/65535). And every 16-bit RGB, RGBA or grey + alpha target lost its low 8 bits (values off by up to
+    0.4 % of full scale, the alpha too). Now such PNGs are decoded whole (the ffmpeg of imageio-ffmpeg, a
+    dependency) and both keys compare with the 16-bit values: the keyed pixel alone is black, the others
+    equal the sRGB curve of value / 65535 (within 1e-6), times the 16-bit alpha where there is one."""
     rng = np.random.default_rng(0)
     a = rng.integers(0, 65536, (5, 7, 3)).astype(np.uint16)
     a[0, 0] = (5, 6, 7)
@@ -221,6 +223,13 @@ def test_fit_reads_16_bit_png_targets_whole_and_their_transparent_key(tmp_path):
     # without a black background the key is a cut-out, refused as any transparent target is
     with pytest.raises(Exception, match="not fully opaque"):
         _targets(tmp_path / "g16.png", 4, 3, black_background=False)
+    # 16-bit RGBA and grey + alpha: every bit of the colour and of the alpha (before: 8 of each)
+    for c in (2, 4):
+        a = rng.integers(0, 65536, (3, 5, c)).astype(np.uint16)
+        _png16(tmp_path / f"c{c}.png", a)
+        t = _targets(tmp_path / f"c{c}.png", 5, 3)
+        expect = _srgb_linear(a[..., :-1] / 65535.0) * (a[..., -1:] / 65535.0)
+        assert np.allclose(t, expect, atol=1e-6), (c, float(np.abs(t - expect).max()))
 
 
 def _icc_rgb(r, g, b, desc: str) -> bytes:
@@ -323,3 +332,4 @@ def test_sweep_of_an_xyz_film_keeps_x_y_z_and_measures_in_srgb(tmp_path, capsys)
     assert np.isclose(rec[1]["rmse_vs_reference"], np.sqrt(np.mean((second - ref) ** 2)), rtol=1e-5)
     png = np.round(mpimg.imread(str(out / f"{rec[0]['name']}.png"))[..., :3] * 255).astype(int)
     assert np.abs(png - images.srgb8(first.astype(np.float32)).astype(int)).max() <= 1
+

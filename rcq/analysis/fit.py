@@ -148,21 +148,27 @@ def _png_format(path: str):
     return head[24], head[25]
 
 
-def _read_rgb48(path: str, size) -> np.ndarray:
-    """A 16-bit RGB PNG's pixels as uint16 (H, W, 3), every bit: Pillow (so imageio and matplotlib) keeps the
-    high 8 bits of each; the ffmpeg inside imageio-ffmpeg's wheel (a dependency) decodes them whole."""
+#: 16-bit PNG colour types that Pillow (so imageio and matplotlib) reads at 8 bits: RGB, grey + alpha, RGBA,
+#: with the pixel format and channel count that ffmpeg decodes them to
+_PNG16 = {2: ("rgb48le", 3), 4: ("ya16le", 2), 6: ("rgba64le", 4)}
+
+
+def _read_png16(path: str, size, colour_type: int) -> np.ndarray:
+    """A 16-bit RGB, grey + alpha or RGBA PNG's pixels as uint16 (H, W, C), every bit: Pillow keeps the high
+    8 bits of each; the ffmpeg inside imageio-ffmpeg's wheel (a dependency) decodes them whole."""
     import subprocess
 
     import imageio_ffmpeg
 
+    fmt, c = _PNG16[colour_type]
     w, h = size
     run = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-i", path, "-frames:v", "1", "-f",
-                          "rawvideo", "-pix_fmt", "rgb48le", "-"], capture_output=True, check=False)
-    if run.returncode != 0 or len(run.stdout) != w * h * 6:
-        raise OptionError(f"fit: target image {path!r}: a 16-bit RGB PNG that ffmpeg could not decode "
+                          "rawvideo", "-pix_fmt", fmt, "-"], capture_output=True, check=False)
+    if run.returncode != 0 or len(run.stdout) != w * h * c * 2:
+        raise OptionError(f"fit: target image {path!r}: a 16-bit PNG that ffmpeg could not decode "
                           f"({run.stderr.decode(errors='replace').strip()[-200:] or 'no pixels'}); save it as an "
                           "EXR or an 8-bit PNG")
-    return np.frombuffer(run.stdout, "<u2").reshape(h, w, 3).copy()
+    return np.frombuffer(run.stdout, "<u2").reshape(h, w, c).copy()
 
 
 def _srgb_profile(icc: bytes):
@@ -229,12 +235,13 @@ def _read_srgb(path: str, black_background: bool = False) -> np.ndarray:
         keyed = im.mode in ("P", "L", "RGB", "I;16") and key is not None  # imageio drops
         grey, size, icc = im.mode in ("L", "I;16"), im.size, im.info.get("icc_profile")
         gamma = None if icc or "srgb" in im.info else im.info.get("gamma")
-    if _png_format(path) == (16, 2):  # 16-bit RGB: all its bits, and a tRNS key compared with them
-        a = _read_rgb48(path, size)
-        if keyed:
+    png = _png_format(path)
+    if png is not None and png[0] == 16 and png[1] in _PNG16:  # all 16 bits, and a tRNS key compared with them
+        a = _read_png16(path, size, png[1])
+        if keyed and png[1] == 2:
             a = np.concatenate([a, np.where(np.all(a == np.asarray(key), axis=-1), 0, 65535)[..., None]],
                                axis=2).astype(np.uint16)
-    elif keyed and grey and _png_format(path) == (16, 0):  # 16-bit grey: imageio gives it whole, the key dropped
+    elif keyed and grey and png == (16, 0):  # 16-bit grey: imageio gives it whole, the key dropped
         a = np.asarray(iio.imread(path, rotate=True)).astype(np.uint16)
         a = np.stack([a, np.where(a == int(key), 0, 65535).astype(np.uint16)], axis=-1)
     else:
