@@ -333,3 +333,30 @@ def test_sweep_of_an_xyz_film_keeps_x_y_z_and_measures_in_srgb(tmp_path, capsys)
     png = np.round(mpimg.imread(str(out / f"{rec[0]['name']}.png"))[..., :3] * 255).astype(int)
     assert np.abs(png - images.srgb8(first.astype(np.float32)).astype(int)).max() <= 1
 
+
+def test_compare_times_each_row_as_the_median_of_warm_renders(monkeypatch):
+    """``rcq compare``'s speed rows (and the time-to-RMSE ratios from them) took one warm render's time: at
+    its 48^2 a raycast render of 0.01-0.03 s; measured six times per f on absorb (a shared 2-core machine),
+    one render's time spread 1.4-3.1x (max/min; f = 1 once 0.0105 s, once 0.032 s). Now the median of warm
+    renders repeated until 0.2 s (at most 5), as the sweep times them: spread 1.4-1.8x there. Here with a
+    fake clock: a first render of 1 s, then warm ones of 0.01, 0.05, 0.02, 0.03, 0.04 s: the row's time is
+    their median 0.03 s (before: 0.01 s) and its compile time 0.97 s; a render over 0.2 s is timed once."""
+    from rcq.analysis import compare
+
+    def run(durations):
+        clock = {"t": 0.0, "k": 0}
+
+        def fake_render(*_a, **_k):
+            clock["t"] += durations[clock["k"]]
+            clock["k"] += 1
+            return np.zeros((2, 2, 3))
+
+        monkeypatch.setattr(compare, "render", fake_render)
+        monkeypatch.setattr(compare.time, "perf_counter", lambda: clock["t"])
+        _, sec, comp = compare._timed(None, None, 4, 0)
+        return sec, comp, clock["k"]
+
+    sec, comp, n = run([1.0, 0.01, 0.05, 0.02, 0.03, 0.04, 9.0])
+    assert (n, round(sec, 9), round(comp, 9)) == (6, 0.03, 0.97)
+    sec, comp, n = run([2.0, 0.5, 9.0])
+    assert (n, sec, comp) == (2, 0.5, 1.5)
