@@ -432,9 +432,8 @@ def test_paraview_preset_file(tmp_path):
 @pytest.mark.parametrize("change, said", [
     ({"ColorSpace": "Lab/CIEDE2000"}, "colour space 'Lab/CIEDE2000': rcq reads"),  # review28: others are read
     ({"IndexedColors": [1, 0, 0]}, "is categorical (IndexedColors"),
-    ({"Points": None}, "has colours only ('RGBPoints', no 'Points')"),
     ({"Points": [-1000, 0, 0.5, 1.4, 1500, 1, 0.5, 0]}, "opacity point 1 (x = -1000) has sharpness 1.4"),
-    ("two", "a ParaView preset file with 2 presets ('bone-ish', 'other')"),
+    ("two", "holds 2 ParaView preset elements ('bone-ish', 'other'); name the one"),  # review34: or #NAME
 ])
 def test_paraview_presets_rcq_cannot_render_as_meant_are_refused(tmp_path, change, said):
     """What ParaView means but rcq would draw otherwise is refused, naming it and what to do (before: every

@@ -14,10 +14,15 @@
   ``shade``, ``lighting`` and ``scalarOpacityUnitDistance`` (default 1), in voxels as above.
 * **ParaView's colour-map presets** (``.json``, *Choose Preset > Export*): a list of presets (or one),
   each with ``RGBPoints`` (``x r g b ...``), ``Points`` (opacity ``x a midpoint sharpness ...``) and
-  ``ColorSpace``, ``HSVWrap``, ``UseLogScale``. ParaView rescales a preset to the data's range when it applies
-  one; rcq takes the values as they are (data units; ``--preset FILE@data`` rescales), and warns where they
-  miss the data. Its opacities are per ParaView's default scalar opacity unit distance for the scan (the
-  bounds' diagonal over the cube root of the cell count: about 1.7 voxels on a cube), as ParaView shows it.
+  ``ColorSpace``, ``HSVWrap``, ``UseLogScale``; one of several by ``FILE#NAME``. A preset without ``Points``
+  (a colour map alone, as most of ParaView's list) takes ParaView's default opacity function, a ramp 0 to 1
+  over the colour map's range, which ParaView leaves in place when it applies colours only. ParaView's Choose
+  Preset maps a preset onto the colour map's current range (the data's) unless "Use preset range" is
+  ticked; rcq takes the values as they are (data units, as a preset saved from the Color Map Editor holds
+  them; ``--preset FILE@data`` rescales), and warns,
+  naming ``@data``, where they miss the data. Its opacities are per ParaView's default scalar opacity unit
+  distance for the scan (the bounds' diagonal over the cube root of the cell count: about 1.7 voxels on a
+  cube), as ParaView shows it.
 
 * **Slicer's XML** (its ``presets.xml``, a ``.mrml`` scene): the ``VolumeProperty`` elements, whose
   ``scalarOpacity``, ``gradientOpacity`` and ``colorTransfer`` attributes are the ``.vp`` lines; and
@@ -29,8 +34,8 @@ segment of sharpness 0 (VTK's knee: the halfway value at that fraction of the se
 a sharpness above 0 (VTK's Hermite curves) and ParaView's colour spaces HSV, Lab, Prolab, Diverging
 (Moreland's) and Step are sampled into linear segments within 1/510 of VTK's curve. What rcq cannot render as
 the file means is refused, naming it: ParaView's Lab/CIEDE2000 colour space, a midpoint or sharpness outside
-[0, 1], a categorical (``IndexedColors``) preset, a preset without an opacity curve, and a file with several
-presets. A gradient opacity that is not constant is left out with a warning (rcq's TF is 1D), as is a
+[0, 1], a categorical (``IndexedColors``) preset, and a file with several presets that ``#NAME`` does not
+pick from. A gradient opacity that is not constant is left out with a warning (rcq's TF is 1D), as is a
 nearest-neighbour interpolation type (the grid is read trilinearly).
 """
 
@@ -191,14 +196,29 @@ def from_slicer_json(obj: dict, where: str) -> dict:
                    "as Slicer's GPU ray caster reads it)")
 
 
-def from_paraview(obj, where: str) -> dict:
-    """A ParaView colour-map preset file (a list of presets, or one) as a preset object."""
+def _ramp(rgb: np.ndarray) -> np.ndarray:
+    """ParaView's default opacity function over a colour map's range (its first to last value): Points
+    [0, 0, 0.5, 0, 1, 1, 0.5, 0] (vtkSMTransferFunctionPresets' defaults; the PiecewiseFunction ParaView makes
+    for an array, rescaled with the colour map), which a colour-only preset leaves as it is."""
+    lo, hi = float(rgb[:, 0].min()), float(rgb[:, 0].max())
+    if not hi > lo:
+        hi = float(np.nextafter(np.float32(lo), np.float32(np.inf)))
+    return np.array([[lo, 0.0, 0.5, 0.0], [hi, 1.0, 0.5, 0.0]])
+
+
+def from_paraview(obj, where: str, name: str | None = None) -> dict:
+    """A ParaView colour-map preset file (a list of presets, or one) as a preset object; ``name``: the one of
+    several (``FILE#NAME``, ParaView's ``Name``)."""
     presets = obj if isinstance(obj, list) else [obj]
-    if len(presets) != 1:
-        names = ", ".join(repr(p.get("Name", "?")) for p in presets if isinstance(p, dict))
-        raise OptionError(f"{where}: a ParaView preset file with {len(presets)} presets ({names}); rcq takes one: "
-                          "export the one to render on its own (ParaView: Choose Preset, select it, Export)")
-    p = presets[0]
+    found = [(str(p.get("Name", "")), p) for p in presets if isinstance(p, dict)]
+    if name is not None or len(presets) != 1:
+        if name is None and len(found) > 12:  # ParaView's own list holds some 200
+            shown = ", ".join(repr(n) for n, _ in found[:12]) + f" and {len(found) - 12} more"
+            raise OptionError(f"{where} holds {len(found)} ParaView presets ({shown}); name the one to render: "
+                              f"--preset '{where}#NAME'")
+        p = _pick(found, name, where, "ParaView preset")
+    else:
+        p = presets[0]
     name = p.get("Name", os.path.basename(where))
     if "IndexedColors" in p or "Annotations" in p:
         raise OptionError(f"{where}: ParaView preset {name!r} is categorical (IndexedColors: a colour per label); "
@@ -208,29 +228,28 @@ def from_paraview(obj, where: str) -> dict:
     if rgb.size == 0 or rgb.size % 4:
         raise OptionError(f"{where}: ParaView preset {name!r} needs 'RGBPoints' (x r g b per point; got "
                           f"{rgb.size} numbers)")
+    rgb = rgb.reshape(-1, 4)  # a preset's colour nodes are linear (midpoint 0.5, sharpness 0)
     pts = p.get("Points")
-    if not pts:
-        raise OptionError(f"{where}: ParaView preset {name!r} has colours only ('RGBPoints', no 'Points'); a volume "
-                          "needs an opacity curve: export it with its opacity (Color Map Editor: Save to preset, "
-                          "with opacities) or add \"Points\": [x, opacity, 0.5, 0, ...]")
-    op = np.asarray(pts, dtype=np.float64)
+    ramp = not pts  # a colour map alone (most of ParaView's presets): ParaView's default opacity ramp
+    op = _ramp(rgb) if ramp else np.asarray(pts, dtype=np.float64)
     if op.size % 4:
         raise OptionError(f"{where}: ParaView preset {name!r}: 'Points' must be x, opacity, midpoint, sharpness per "
                           f"point (got {op.size} numbers)")
     op = op.reshape(-1, 4)
     for i, (x, _, mid, sharp) in enumerate(op):
         _check_shape(i, f"{x:g}", mid, sharp, where, f"ParaView preset {name!r}: opacity")
-    rgb = rgb.reshape(-1, 4)  # a preset's colour nodes are linear (midpoint 0.5, sharpness 0)
     what = f"ParaView preset {name!r}"
     # ParaView applies a preset without "HSVWrap" with HSVWrap 0 (vtkSMTransferFunctionProxy::ApplyPreset),
     # not VTK's default 1; "UseLogScale" maps both curves on log10 of the value
     wrap, log = bool(p.get("HSVWrap", 0)), bool(p.get("UseLogScale", False))
-    color = _curve(np.column_stack([rgb, np.full(len(rgb), 0.5), np.zeros(len(rgb))]), 4, space, where,
-                   f"{what}'s colours", hsv_wrap=wrap, log=log)
+    cnodes = np.column_stack([rgb, np.full(len(rgb), 0.5), np.zeros(len(rgb))])
+    color = _curve(cnodes, 4, space, where, f"{what}'s colours", hsv_wrap=wrap, log=log)
     opacity = _curve(op, 2, "RGB", where, f"{what}'s opacity", log=log)
     out = {"name": name, "source": f"ParaView colour-map preset {name!r} ({os.path.basename(where)})"
            + (f", its {space} colour space sampled as VTK interpolates it" if space != "RGB" else "")
-           + (", on a log scale (UseLogScale)" if log else ""),
+           + (", on a log scale (UseLogScale)" if log else "")
+           + (", its opacity ParaView's default ramp 0 to 1 over the colour map's range (the preset has no "
+              "'Points')" if ramp else ""),
            "units": "data", "tf": {"type": "color_opacity", "color": color.tolist(), "opacity": opacity.tolist()}}
     if log:
         out["log_scale"] = True
@@ -297,10 +316,10 @@ def read_xml(path: str, name: str | None = None) -> dict:
                               "numbers") from None
         if rows.size == 0:
             raise OptionError(f"{path}: ParaView ColorMap {cmap!r} has no Point")
-        if np.isnan(rows[:, 4]).all():
-            raise OptionError(f"{path}: ParaView ColorMap {cmap!r} has colours only (no 'o' opacity on its Points); a "
-                              "volume needs an opacity curve: export it with its opacities")
-        if np.isnan(rows[:, 4]).any():
+        ramp = bool(np.isnan(rows[:, 4]).all())  # colours only: ParaView's default opacity ramp, as for JSON
+        if ramp:
+            rows[:, 4] = 0.0
+        elif np.isnan(rows[:, 4]).any():
             k = int(np.flatnonzero(np.isnan(rows[:, 4]))[0])
             raise OptionError(f"{path}: ParaView ColorMap {cmap!r}: its Point {k + 1} (x = {rows[k, 0]:g}) has no 'o' "
                               "opacity while others have: give every Point its o")
@@ -308,10 +327,12 @@ def read_xml(path: str, name: str | None = None) -> dict:
         lin = np.column_stack([np.full(len(rows), 0.5), np.zeros(len(rows))])  # linear nodes
         what = f"ParaView ColorMap {cmap!r}"
         color = _curve(np.column_stack([rows[:, :4], lin]), 4, space, path, f"{what}'s colours", hsv_wrap=wrap)
-        opacity = rows[:, [0, 4]]
+        opacity = _ramp(rows)[:, :2] if ramp else rows[:, [0, 4]]
         return {"name": cmap or os.path.basename(path), "units": "data",
                 "source": f"ParaView XML colour map {cmap!r} ({os.path.basename(path)})"
-                + (f", its {space} colour space sampled as VTK interpolates it" if space != "RGB" else ""),
+                + (f", its {space} colour space sampled as VTK interpolates it" if space != "RGB" else "")
+                + (", its opacity ParaView's default ramp 0 to 1 over the colour map's range (no 'o' on its "
+                   "Points)" if ramp else ""),
                 "tf": {"type": "color_opacity", "color": color.tolist(), "opacity": opacity.tolist()},
                 "opacity_unit_paraview": True}
     raise OptionError(f"{path}: holds neither a 3D Slicer VolumeProperty nor a ParaView ColorMap")
@@ -335,10 +356,18 @@ def read(path: str, obj=None) -> dict:
                           f"field has another type than the format's ({type(exc).__name__}: {exc})") from None
 
 
+def split_name(path: str) -> tuple[str, str | None]:
+    """``FILE#NAME`` (one preset of a file of several: Slicer's presets.xml, ParaView's XML or JSON) as
+    (FILE, NAME); a path without one, or whose file exists as written, as (path, None)."""
+    if "#" in path and not os.path.exists(path):
+        head, name = path.rsplit("#", 1)
+        if head.lower().endswith(XML_SUFFIXES + (".json",)):
+            return head, name
+    return path, None
+
+
 def _read(path: str, obj) -> dict:
-    name = None
-    if "#" in path and path.rsplit("#", 1)[0].lower().endswith(XML_SUFFIXES):
-        path, name = path.rsplit("#", 1)
+    path, name = split_name(path)
     if not os.path.isfile(path):
         raise OptionError(f"preset file {path!r} does not exist")
     if path.lower().endswith(XML_SUFFIXES):
@@ -350,4 +379,4 @@ def _read(path: str, obj) -> dict:
             obj = json.load(fh)
     if isinstance(obj, dict) and "volumeProperties" in obj:
         return from_slicer_json(obj, path)
-    return from_paraview(obj, path)
+    return from_paraview(obj, path, name)

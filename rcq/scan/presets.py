@@ -216,9 +216,8 @@ def load(name_or_path: str, data: np.ndarray | None = None, padding=None) -> Pre
         if data is None:
             raise OptionError("preset 'auto' picks a preset from the data; no data given")
         name_or_path = "ct-bone" if looks_like_ct(data, padding) else "mr-generic"
-    if name_or_path.lower().endswith(foreign.SUFFIXES) or (  # 3D Slicer's and ParaView's files
-            "#" in name_or_path and name_or_path.rsplit("#", 1)[0].lower().endswith(foreign.XML_SUFFIXES)):
-        return from_json(foreign.read(name_or_path), where=name_or_path)
+    if name_or_path.lower().endswith(foreign.SUFFIXES) or foreign.split_name(name_or_path)[1] is not None:
+        return from_json(foreign.read(name_or_path), where=name_or_path)  # 3D Slicer's and ParaView's files
     if name_or_path.endswith(".json") or os.sep in name_or_path:
         obj = read_json(name_or_path, "preset file")
         if foreign.is_foreign(obj):  # a ParaView preset file, a Slicer JSON volume property

@@ -1,0 +1,109 @@
+"""Review 34: users coming from ParaView, VTK and 3D Slicer with their presets, colour maps and files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+#: ParaView's "Cool to Warm" as its preset list holds it: colours only (no "Points"), normalised to [0, 1]
+COOL_TO_WARM = {"Name": "Cool to Warm", "ColorSpace": "Diverging",
+                "RGBPoints": [0, 0.23137254902, 0.298039215686, 0.752941176471, 0.5, 0.865, 0.865, 0.865,
+                              1, 0.705882352941, 0.0156862745098, 0.149019607843]}
+GREYS = {"Name": "Grayscale", "ColorSpace": "RGB", "RGBPoints": [0, 0, 0, 0, 1, 1, 1, 1]}
+LOG = {"Name": "log", "ColorSpace": "RGB", "RGBPoints": [1, 0, 0, 0, 1000, 1, 1, 1],
+       "Points": [1, 0, 0.5, 0, 1000, 1, 0.5, 0], "UseLogScale": 1}
+
+
+def _tf(spec: str, data=None):
+    from rcq.scan import presets
+
+    data = np.zeros(1) if data is None else data
+    tf, _ = presets.resolve(presets.load(spec, data), data)
+    return tf
+
+
+def _write(tmp_path, presets_list, name="pv.json") -> str:
+    (tmp_path / name).write_text(json.dumps(presets_list), encoding="utf-8")
+    return str(tmp_path / name)
+
+
+def test_colour_only_paraview_preset_takes_paraviews_default_opacity_ramp(tmp_path):
+    """A ParaView user exports "Cool to Warm" (or any of ParaView's list: most hold colours only, no "Points")
+    and runs ``--preset pv.json@data``; or a ParaView XML colour map without 'o' on its Points.
+
+    ParaView applies such a preset's colours and leaves the opacity function as it was: its default ramp
+    (Points 0, 0 to 1, 1, rescaled with the colour map). Before: refused ('has colours only ... a volume
+    needs an opacity curve'), the JSON and the XML alike. After: the ramp 0 to 1 over the colour map's range:
+    opacity 0.25 at a quarter, 0.5 at the middle, where Cool to Warm's colour is its white (0.8654, VTK's
+    Diverging, as test_review28 derives it); @-1000,1000: the same at 0; the source says so."""
+    from rcq.scan import presets
+
+    path = _write(tmp_path, [COOL_TO_WARM])
+    rgb, a = _tf(path).eval_ref(np.array([0.0, 0.25, 0.5, 1.0]))
+    assert np.allclose(a, [0, 0.25, 0.5, 1.0]), a
+    assert np.allclose(rgb[2], 0.8654, atol=2e-3), rgb
+    assert "default ramp" in presets.load(path).source
+    rgb, a = _tf(path + "@-1000,1000").eval_ref(np.array([-1000.0, -500.0, 0.0]))
+    assert np.allclose(a, [0, 0.25, 0.5]) and np.allclose(rgb[2], 0.8654, atol=2e-3), (rgb, a)
+    (tmp_path / "m.xml").write_text('<ColorMaps><ColorMap name="g" space="RGB"><Point x="-100" r="0" g="0" b="0"/>'
+                                    '<Point x="300" r="1" g="1" b="1"/></ColorMap></ColorMaps>', encoding="utf-8")
+    rgb, a = _tf(str(tmp_path / "m.xml")).eval_ref(np.array([0.0, 100.0]))
+    assert np.allclose(a, [0.25, 0.5]) and np.allclose(rgb[:, 0], [0.25, 0.5]), (rgb, a)
+    try:
+        import vtk
+    except ModuleNotFoundError:
+        return
+    # against VTK: the ramp is vtkPiecewiseFunction's of ParaView's default Points rescaled to [-1000, 1000]
+    pwf = vtk.vtkPiecewiseFunction()
+    pwf.AddPoint(-1000, 0, 0.5, 0)
+    pwf.AddPoint(1000, 1, 0.5, 0)
+    xs = np.linspace(-1200, 1200, 241)
+    _, a = _tf(path + "@-1000,1000").eval_ref(xs)
+    assert np.abs(a - [pwf.GetValue(x) for x in xs]).max() < 1e-6
+
+
+def test_paraview_file_of_several_presets_by_name(tmp_path):
+    """A ParaView user exports several presets at once (Choose Preset, select several, Export: one JSON list),
+    or passes ParaView's own ColorMaps.json (some 200 presets), and names one: ``--preset 'pv.json#NAME'``.
+
+    Before: refused whatever was named ('a ParaView preset file with 2 presets ...; rcq takes one: export the
+    one to render on its own'; 'pv.json#Grayscale' read as a missing file). After: the one named (Grayscale:
+    colour 0.3 at 0.3), with '@' too; unnamed: the names and the form to use; 20 presets: the first 12 listed
+    and '8 more'; a name not there: the names it holds."""
+    from rcq.errors import OptionError
+
+    path = _write(tmp_path, [COOL_TO_WARM, GREYS, LOG])
+    rgb, _ = _tf(path + "#Grayscale").eval_ref(np.array([0.3]))
+    assert np.allclose(rgb, 0.3), rgb
+    rgb, _ = _tf(path + "#Grayscale@0,10").eval_ref(np.array([3.0]))
+    assert np.allclose(rgb, 0.3), rgb
+    with pytest.raises(OptionError, match=r"holds 3 ParaView preset.*'Cool to Warm', 'Grayscale', 'log'.*#NAME"):
+        _tf(path)
+    with pytest.raises(OptionError, match=r"no ParaView preset named 'Viridis'; it holds 'Cool to Warm'"):
+        _tf(path + "#Viridis")
+    many = _write(tmp_path, [{**GREYS, "Name": f"g{i}"} for i in range(20)], "many.json")
+    with pytest.raises(OptionError, match=r"holds 20 ParaView presets \('g0', .*'g11' and 8 more\)"):
+        _tf(many)
+
+
+def test_colour_only_preset_of_several_renders(tmp_path):
+    """The command a ParaView user types: ``rcq render ct.nii.gz --preset 'ColorMaps.json#Cool to Warm@data'``
+    (a colour-only preset of several, rescaled to the data). Before: exit 2 ("'preset' must be one of ct-angio,
+    ... or a .json file (got 'ColorMaps.json#Cool to Warm')"); after: exit 0 and a PNG, no warning."""
+    import subprocess
+    import sys
+
+    import nibabel as nib
+
+    a = np.full((16, 16, 16), -1000, np.int16)
+    a[4:12, 4:12, 4:12] = 1200
+    nib.save(nib.Nifti1Image(a, np.diag([0.5, 0.5, 0.5, 1.0])), str(tmp_path / "ct.nii.gz"))
+    _write(tmp_path, [COOL_TO_WARM, GREYS], "ColorMaps.json")
+    r = subprocess.run([sys.executable, "-m", "rcq", "render", "ct.nii.gz", "--preset",
+                        "ColorMaps.json#Cool to Warm@data", "-o", "x.png", "--res", "16"],
+                       cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "x.png").is_file() and "warning" not in r.stderr, r.stderr
+
