@@ -402,8 +402,7 @@ def test_paraview_hsv_wrap_and_log_scale(tmp_path):
     Before this fix (the colour-space commit): an HSV preset red to blue went through magenta (1, 0, 1) at its
     middle, where ParaView shows green (0, 1, 0); "UseLogScale" was passed over (a colour ramp 1 to 1000 gave
     its middle colour at 500, ParaView at 31.6). After: green, magenta with "HSVWrap": 1 or space="Wrapped",
-    the middle at 31.6 (10^1.5) with the opacity 0.5 there; '@' on a log preset is refused."""
-    from rcq.errors import OptionError
+    the middle at 31.6 (10^1.5) with the opacity 0.5 there."""
     from rcq.scan import presets
 
     tf = _pv(tmp_path, ColorSpace="HSV", RGBPoints=[0, 1, 0, 0, 1, 0, 0, 1], HSVWrap=1)
@@ -418,8 +417,7 @@ def test_paraview_hsv_wrap_and_log_scale(tmp_path):
     tf = _pv(tmp_path, RGBPoints=[1, 0, 0, 0, 1000, 1, 1, 1], Points=[1, 0, 0.5, 0, 1000, 1, 0.5, 0], UseLogScale=1)
     rgb, a = tf.eval_ref(np.array([10**1.5, 500.0]))
     assert np.allclose(rgb[0], 0.5, atol=2e-3) and abs(a[0] - 0.5) < 2e-3 and rgb[1, 0] > 0.85, (rgb, a)
-    with pytest.raises(OptionError, match="on a log scale .* which '@' cannot rescale"):
-        presets.load(str(tmp_path / "pv.json") + "@0,1", np.zeros(1))
+    # '@' on a log preset: rescaled in log space since review34 (tests/test_review34.py)
     try:
         import vtk  # noqa: F401
     except ModuleNotFoundError:

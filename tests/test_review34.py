@@ -88,6 +88,40 @@ def test_paraview_file_of_several_presets_by_name(tmp_path):
         _tf(many)
 
 
+def test_log_scale_preset_rescaled_in_log_space(tmp_path):
+    """A ParaView preset with UseLogScale (black to white, opacity 0 to 1, over [1, 1000]) rescaled with
+    ``@10,100000`` or ``@data``.
+
+    ParaView rescales a log map in log space (vtkSMTransferFunctionProxy::RescaleTransferFunction: the nodes
+    normalised in log10, spread over [log10 lo, log10 hi]). Before: refused ('on a log scale ..., which '@'
+    cannot rescale linearly'). After: the middle (grey 0.5, opacity 0.5) at 10^3 = sqrt(10 * 1e5), not at the
+    linear middle 50005 (where it is 0.94); a range reaching 0 (@data on [-5, 200]) is moved as ParaView's
+    AdjustRangeForLog moves it, to [0.02, 200] with a warning; within 1/510 of VTK's log-scale functions."""
+    path = _write(tmp_path, [LOG])
+    rgb, a = _tf(path + "@10,100000").eval_ref(np.array([1000.0, 50005.0]))
+    assert np.allclose(rgb[0], 0.5, atol=2e-3) and abs(a[0] - 0.5) < 2e-3, (rgb, a)
+    assert rgb[1, 0] > 0.9, rgb
+    with pytest.warns(UserWarning, match=r"reaches 0 or below; rescaled to \[0.02, 200\]"):
+        tf = _tf(path + "@data", np.array([-5.0, 200.0]))
+    rgb, _ = tf.eval_ref(np.array([2.0]))  # the middle of [0.02, 200] in log space: 10^0.3 = 2.0
+    assert np.allclose(rgb, 0.5, atol=2e-3), rgb
+    try:
+        import vtk
+    except ModuleNotFoundError:
+        return
+    c, o = vtk.vtkColorTransferFunction(), vtk.vtkPiecewiseFunction()
+    c.SetScaleToLog10()
+    o.SetUseLogScale(True)
+    c.AddRGBPoint(10, 0, 0, 0)
+    c.AddRGBPoint(1e5, 1, 1, 1)
+    o.AddPoint(10, 0)
+    o.AddPoint(1e5, 1)
+    xs = np.geomspace(10, 1e5, 3001)
+    rgb, a = _tf(path + "@10,100000").eval_ref(xs)
+    assert np.abs(rgb - [c.GetColor(x) for x in xs]).max() <= 1 / 510 + 1e-6
+    assert np.abs(a - [o.GetValue(x) for x in xs]).max() <= 1 / 510 + 1e-6
+
+
 def test_colour_only_preset_of_several_renders(tmp_path):
     """The command a ParaView user types: ``rcq render ct.nii.gz --preset 'ColorMaps.json#Cool to Warm@data'``
     (a colour-only preset of several, rescaled to the data). Before: exit 2 ("'preset' must be one of ct-angio,

@@ -19,7 +19,7 @@
   over the colour map's range, which ParaView leaves in place when it applies colours only. ParaView's Choose
   Preset maps a preset onto the colour map's current range (the data's) unless "Use preset range" is
   ticked; rcq takes the values as they are (data units, as a preset saved from the Color Map Editor holds
-  them; ``--preset FILE@data`` rescales), and warns,
+  them; ``--preset FILE@data`` rescales, in log space for a log-scale map as ParaView does), and warns,
   naming ``@data``, where they miss the data. Its opacities are per ParaView's default scalar opacity unit
   distance for the scan (the bounds' diagonal over the cube root of the cell count: about 1.7 voxels on a
   cube), as ParaView shows it.
@@ -251,10 +251,37 @@ def from_paraview(obj, where: str, name: str | None = None) -> dict:
            + (", its opacity ParaView's default ramp 0 to 1 over the colour map's range (the preset has no "
               "'Points')" if ramp else ""),
            "units": "data", "tf": {"type": "color_opacity", "color": color.tolist(), "opacity": opacity.tolist()}}
-    if log:
-        out["log_scale"] = True
+    if log:  # VTK's nodes, for '@' to rescale in log space and sample again (ParaView's rescale of a log map)
+        out["log_scale"] = {"color": cnodes.tolist(), "opacity": op.tolist(), "space": space, "hsv_wrap": wrap}
     out["opacity_unit_paraview"] = True  # ParaView's default ScalarOpacityUnitDistance for the scan
     return out
+
+
+def rescale_log(nodes: dict, lo: float, hi: float, where: str) -> tuple[dict, float, float]:
+    """A log-scale ParaView preset's TF (``nodes``: its ``log_scale`` record, VTK's nodes) rescaled to [lo, hi]
+    as ParaView rescales it (vtkSMTransferFunctionProxy::RescaleTransferFunction with UseLogScale: each curve's
+    nodes normalised in log10 of their values and spread over [log10 lo, log10 hi]; a range reaching 0 or
+    below is first moved as vtkSMCoreUtilities::AdjustRangeForLog moves it), sampled again on the log scale;
+    and the range it went to."""
+    if lo <= 0 or hi <= 0:
+        new = (1e-4, 1.0) if hi <= 0 else (min(hi * 1e-4, 1.0), hi)
+        warnings.warn(f"{where}: its TF is on a log scale (UseLogScale) and the range [{lo:g}, {hi:g}] reaches 0 or "
+                      f"below; rescaled to [{new[0]:g}, {new[1]:g}] instead, as ParaView does (values at or below 0 "
+                      "take the first colour and opacity)", stacklevel=3)
+        lo, hi = new
+    tf = {"type": "color_opacity"}
+    for key, width, space in (("color", 4, nodes.get("space", "RGB")), ("opacity", 2, "RGB")):
+        n = np.array(nodes[key], dtype=np.float64)
+        xs = n[:, 0]
+        if xs.min() > 0:  # ParaView's vtkNormalize: control points at or below 0 are taken as linear
+            t = (np.log10(xs) - np.log10(xs[0])) / max(np.log10(xs[-1]) - np.log10(xs[0]), 1e-300)
+            n[:, 0] = 10.0 ** (np.log10(lo) + t * (np.log10(hi) - np.log10(lo)))
+        else:
+            n[:, 0] = lo + (xs - xs[0]) / max(xs[-1] - xs[0], 1e-300) * (hi - lo)
+        n[0, 0], n[-1, 0] = lo, (hi if len(n) > 1 else lo)
+        tf[key] = _curve(n, width, space, where, f"its {key}", hsv_wrap=bool(nodes.get("hsv_wrap", False)),
+                         log=True).tolist()
+    return tf, lo, hi
 
 
 def _pick(found: list, name: str | None, where: str, what: str):

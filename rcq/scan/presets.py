@@ -9,7 +9,8 @@ A preset is a JSON object::
 
 (and ``"opacity_unit_paraview": true``: the opacities per ParaView's default unit distance for the scan, its
 bounds' diagonal over the cube root of its cell count; ``"log_scale": true`` where the TF was sampled on a
-log10 scale of the value, ParaView's UseLogScale: such a preset takes no ``@`` rescaling). ``--preset
+log10 scale of the value, ParaView's UseLogScale, or VTK's nodes it was sampled from, which ``@`` rescales in
+log space as ParaView does). ``--preset
 NAME@data`` rescales a preset in data units to the scan's range, ``NAME@LO,HI`` to [LO, HI]
 (:func:`rescaled`, ParaView's Rescale to data / custom range).
 
@@ -67,8 +68,11 @@ class Preset:
     #: or ParaView's default for the scan (its ScalarOpacityUnitDistance: the bounds' diagonal over the cube
     #: root of the number of cells, vtkSMBoundsDomain's approximate_cell_length): a ParaView preset's own
     opacity_unit_paraview: bool = False
-    #: the TF was sampled on a log10 scale of the value (ParaView's UseLogScale): '@' rescaling refused
+    #: the TF was sampled on a log10 scale of the value (ParaView's UseLogScale)
     log_scale: bool = False
+    #: and VTK's nodes it was sampled from (a ParaView preset's: ``color``, ``opacity``, ``space``,
+    #: ``hsv_wrap``), which '@' rescales in log space and samples again, as ParaView rescales a log map
+    log_nodes: dict | None = field(default=None, repr=False)
 
     def unit_distance(self, spacing, shape=None) -> float:
         """raycast's ``opacity_unit_distance`` for a scan of ``spacing`` (mm, x y z) and ``shape`` (its data's,
@@ -125,10 +129,15 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
     if sum(map(bool, (unit, voxels, paraview))) > 1:
         raise OptionError(f"{where}: give one of 'opacity_unit_distance' (mm), 'opacity_unit_voxels' and "
                           "'opacity_unit_paraview'")
+    log = obj.get("log_scale", False)
+    if not isinstance(log, (bool, dict)) or (isinstance(log, dict) and not {"color", "opacity"} <= set(log)):
+        raise OptionError(f"{where}: 'log_scale' must be true or false (or VTK's nodes: an object with 'color' "
+                          f"and 'opacity', as rcq writes for a ParaView preset) (got {log!r:.60})")
     preset = Preset(name=obj.get("name", where), tf=obj["tf"], units=units, shading=dict(shading),
                     description=obj.get("description", ""), source=obj.get("source", ""),
                     opacity_unit_distance=float(unit), opacity_unit_voxels=float(voxels),
-                    opacity_unit_paraview=paraview, log_scale=bool(obj.get("log_scale", False)))
+                    opacity_unit_paraview=paraview, log_scale=bool(log),
+                    log_nodes=log if isinstance(log, dict) else None)
     if units == "data":
         transfer.from_json(preset.tf)  # validate now, with the file's name in the error
     elif preset.tf.get("type") not in ("linear", "color_opacity", "colormap"):
@@ -152,12 +161,17 @@ def rescaled(preset: Preset, lo: float, hi: float, where: str) -> Preset:
     if preset.units != "data":
         raise OptionError(f"{where}: a preset in percentile units follows each scan already; '@' rescales a "
                           "preset in data units")
-    if preset.log_scale:
-        raise OptionError(f"{where}: its TF is on a log scale (ParaView's UseLogScale), which '@' cannot rescale "
-                          "linearly: rescale it in ParaView (Rescale to data range) and export it again")
+    if preset.log_scale and preset.log_nodes is None:
+        raise OptionError(f"{where}: its TF was sampled on a log scale and holds no VTK nodes to rescale in log "
+                          "space: pass the ParaView preset file itself with '@', or rescale it in ParaView")
     if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
         raise OptionError(f"{where}: the range to rescale to must be finite lo < hi (got {lo:g}, {hi:g}); a "
                           "constant scan has no range to rescale to")
+    if preset.log_nodes is not None:  # ParaView rescales a log map in log space: VTK's nodes, sampled again
+        tf, lo, hi = foreign.rescale_log(preset.log_nodes, lo, hi, where)
+        transfer.from_json(tf)
+        return dataclasses.replace(preset, tf=tf, source=f"{preset.source}; rescaled to [{lo:g}, {hi:g}] in log "
+                                                         "space, as ParaView rescales a log-scale map")
     tf = copy.deepcopy(preset.tf)
     kind = tf.get("type")
 
