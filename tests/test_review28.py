@@ -274,9 +274,9 @@ def test_pvti_pieces_are_put_together(tmp_path):
 
     Before: ``rcq: error: unknown scan type 'ct.pvti'`` (or the .vti reader: 'VTK XML of type 'PImageData''). After:
     the pieces (here, written by hand: a 3x2x4 grid in two pieces of z 0..2 and 2..3, sharing the plane z = 2,
-    as VTK's point-data pieces do) are put together: the values v = x + 3 y + 6 z everywhere, the geometry that
-    of the pieces (voxel (0, 0, 1) at (1, 2, 4.2), as the single .vti's); a missing piece file and a gap in the
-    whole extent are named."""
+    as VTK's point-data pieces do) are put together: the values v = x + 3 y + 6 z everywhere, the geometry the
+    .pvti's (voxel (0, 0, 1) at (1, 2, 4.2); the pieces' Direction not applied, as VTK's reader does not:
+    review34); a missing piece file and a gap in the whole extent are named."""
     from rcq.errors import SceneError
     from rcq.io.readers import read_scan
     from tests.test_review21 import _voxel_centre_lps
@@ -287,7 +287,8 @@ def test_pvti_pieces_are_put_together(tmp_path):
     scan = read_scan(path)
     assert scan.data.dtype == np.int16 and np.array_equal(scan.data, v)
     assert np.allclose(_voxel_centre_lps(scan, (0, 0, 1)), (1, 2, 4.2), atol=1e-12)
-    assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (1, 2.5, 3), atol=1e-12)
+    # the pieces' Direction is not applied, as VTK's .pvti reader (ParaView's) does not: review34
+    assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (1.5, 2, 3), atol=1e-12)
     (tmp_path / "ct_1.vti").unlink()
     with pytest.raises(SceneError, match="Piece 2's file 'ct_1.vti' does not exist"):
         read_scan(path)

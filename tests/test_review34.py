@@ -141,3 +141,62 @@ def test_colour_only_preset_of_several_renders(tmp_path):
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "x.png").is_file() and "warning" not in r.stderr, r.stderr
 
+
+
+def test_pvti_is_placed_as_vtks_reader_places_it(tmp_path):
+    """A ParaView user saves an oriented image (Direction 0 -1 0, 1 0 0, 0 0 1: index x along +y) as a
+    parallel image, ``ct.pvti`` and two pieces, and renders it. VTK 9.7.2's vtkXMLPImageDataWriter writes the
+    Direction into the pieces only and its vtkXMLPImageDataReader, which ParaView uses, reads none: ParaView
+    shows the image axis-aligned.
+
+    Before: rcq took the pieces' Direction (voxel (1, 0, 0) at LPS (1, 2.5, 3)), unlike ParaView. After: as
+    VTK's reader, (1.5, 2, 3), with a warning naming the dropped Direction; a Direction in the .pvti itself
+    is named the same way. With VTK: every voxel centre equals vtkXMLPImageDataReader's point."""
+    from rcq.io.readers import read_scan
+    from tests.test_review21 import _voxel_centre_lps
+    from tests.test_review28 import _pvti
+
+    z, y, x = np.mgrid[0:4, 0:2, 0:3]
+    v = (x + 3 * y + 6 * z).astype(np.int16)
+    path = _pvti(tmp_path, [((0, 2, 0, 1, 0, 2), v[0:3].ravel()), ((0, 2, 0, 1, 2, 3), v[2:4].ravel())])
+    with pytest.warns(UserWarning, match=r"its Direction \(0 -1 0 1 0 0 0 0 1, from its pieces\) is not applied"):
+        scan = read_scan(path)
+    assert np.array_equal(scan.data, v)
+    assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (1.5, 2, 3), atol=1e-12)
+    assert np.allclose(_voxel_centre_lps(scan, (0, 1, 2)), (1, 2.7, 5.4), atol=1e-12)
+    text = (tmp_path / "ct.pvti").read_text(encoding="utf-8").replace(
+        'Spacing="0.5 0.7 1.2">', 'Spacing="0.5 0.7 1.2" Direction="-1 0 0 0 1 0 0 0 1">')
+    (tmp_path / "ct.pvti").write_text(text, encoding="utf-8")
+    with pytest.warns(UserWarning, match=r"its Direction \(-1 0 0 0 1 0 0 0 1, from the .pvti\) is not applied"):
+        scan = read_scan(path)
+    assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (1.5, 2, 3), atol=1e-12)
+    try:
+        import vtk
+    except ModuleNotFoundError:
+        return
+    from vtk.util.numpy_support import numpy_to_vtk
+
+    im = vtk.vtkImageData()
+    im.SetDimensions(4, 3, 5)
+    im.SetSpacing(0.5, 0.7, 1.2)
+    im.SetOrigin(1, 2, 3)
+    im.SetDirectionMatrix(0, -1, 0, 1, 0, 0, 0, 0, 1)
+    arr = numpy_to_vtk(np.arange(60, dtype=np.float32))
+    arr.SetName("v")
+    im.GetPointData().SetScalars(arr)
+    w = vtk.vtkXMLPImageDataWriter()
+    w.SetFileName(str(tmp_path / "w.pvti"))
+    w.SetInputData(im)
+    w.SetNumberOfPieces(2)
+    w.SetStartPiece(0)
+    w.SetEndPiece(1)
+    w.Write()
+    r = vtk.vtkXMLPImageDataReader()
+    r.SetFileName(str(tmp_path / "w.pvti"))
+    r.Update()
+    out = r.GetOutput()
+    with pytest.warns(UserWarning, match="is not applied"):
+        scan = read_scan(str(tmp_path / "w.pvti"))
+    assert np.array_equal(scan.data.ravel(), np.arange(60, dtype=np.float32))
+    for ijk in np.ndindex(4, 3, 5):
+        assert np.allclose(_voxel_centre_lps(scan, ijk), out.GetPoint(out.ComputePointId(list(ijk))), atol=1e-12)

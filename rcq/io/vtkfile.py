@@ -9,7 +9,8 @@ default), LZ4 (the ``lz4`` package's block decoder) or LZMA, with UInt32 or UInt
 order (the format's definition: VTK's "VTK File Formats", XML section). The array read is the ``Scalars``
 the point (else cell) data names active, else its first (ParaView's ``vtkValidPointMask`` and ghost arrays
 passed over; with a warning where others remain), or the one ``FILE.vti#NAME`` names; it must have one
-component. A ``.pvti`` (ParaView's parallel image) is read through its pieces' ``.vti`` files, and a ``.pvd``
+component. A ``.pvti`` (ParaView's parallel image) is read through its pieces' ``.vti`` files, placed by its
+own Origin and Spacing and no Direction, as VTK's vtkXMLPImageDataReader (ParaView's) places it, and a ``.pvd``
 or ``.vtm`` that names one ``.vti`` as that file.
 
 VTK's frame has no patient orientation: its coordinates are taken as ITK's physical space (LPS), as ITK
@@ -310,7 +311,28 @@ def _read_pvti(path: str, root, array: str | None = None) -> tuple:
         raise SceneError(f"scan {path!r}: its pieces leave {int(np.count_nonzero(~have))} of its "
                          f"{'cells' if cells else 'points'} without a value (the first at index ({x + whole[0]}, "
                          f"{y + whole[2]}, {z + whole[4]})): a piece file is missing from the .pvti")
-    origin, spacing, direction = first["origin"], first["spacing"], first["direction"]
+    # VTK's vtkXMLPImageDataReader (ParaView's) places the whole image by the .pvti's own Origin and Spacing
+    # and reads no Direction, the .pvti's or its pieces' (VTK 9.7.2; its writer writes none into the .pvti):
+    # ParaView shows the image axis-aligned, and so does rcq, saying so where a direction is dropped
+    def attr(name, n, default):
+        try:
+            vals = np.array(image.get(name, "").split(), dtype=np.float64)
+        except ValueError:
+            vals = np.zeros(0)
+        return vals if vals.size == n else np.array(default, dtype=np.float64)
+
+    origin = attr("Origin", 3, [0.0, 0.0, 0.0])
+    spacing = attr("Spacing", 3, [1.0, 1.0, 1.0])
+    direction = np.diag(np.where(spacing < 0, -1.0, 1.0))  # a negative spacing: an axis that runs backwards
+    given = first["direction"]  # the pieces' (their spacing's signs in it)
+    if image.get("Direction") is not None:
+        given = attr("Direction", 9, np.eye(3).ravel()).reshape(3, 3) @ direction
+    spacing = np.abs(spacing)
+    if not np.allclose(given, direction):
+        warnings.warn(f"scan {path!r}: its Direction ({' '.join(f'{v:g}' for v in given.ravel())}, from "
+                      f"{'the .pvti' if image.get('Direction') else 'its pieces'}) is not applied: VTK's .pvti "
+                      "reader, and so ParaView, places the image axis-aligned, and so does rcq. To keep the "
+                      "direction, write the image as one .vti", stacklevel=3)
     if cells:
         origin = origin + direction @ (0.5 * spacing)
     origin = origin + direction @ (spacing * whole[::2].astype(np.float64))
