@@ -557,8 +557,9 @@ def _add_scan_flags(p) -> None:
                    help="transfer-function preset: ct-bone, ct-soft-tissue, ct-lung, ct-angio (HU), mr-default, "
                         "mr-t2-brain, mr-t1-brain, mr-generic, auto (CT-like data: ct-bone, else mr-generic), "
                         "a preset or TF .json file, a 3D Slicer .vp, .vp.json, presets.xml or .mrml, or a "
-                        "ParaView preset .json or colour-map .xml (FILE#NAME: one of several); a suffix @data rescales "
-                        "it to the scan's range, @LO,HI to LO..HI, as ParaView's Rescale (default auto)")
+                        "ParaView preset .json or colour-map .xml (FILE#NAME: one of several), or window:W,L (a "
+                        "radiology window, grey and opacity ramps over L-W/2..L+W/2, as Slicer's); a suffix @data "
+                        "rescales it to the scan's range, @LO,HI to LO..HI, as ParaView's Rescale (default auto)")
     g.add_argument("--view", default=None, choices=list(VIEWS),
                    help="named view (default anterior); --azimuth and --elevation, where given, replace its angles")
     g.add_argument("--azimuth", type=float, default=None,

@@ -200,3 +200,35 @@ def test_pvti_is_placed_as_vtks_reader_places_it(tmp_path):
     assert np.array_equal(scan.data.ravel(), np.arange(60, dtype=np.float32))
     for ijk in np.ndindex(4, 3, 5):
         assert np.allclose(_voxel_centre_lps(scan, ijk), out.GetPoint(out.ComputePointId(list(ijk))), atol=1e-12)
+
+
+def test_window_level_preset(tmp_path):
+    """A radiologist (or a Slicer user with "Synchronize with Volumes module") renders with the slice viewer's
+    window and level: ``--preset window:400,40`` (soft tissue).
+
+    Before: refused ("'preset' must be one of ct-angio, ... or a .json file (got 'window:400,40')"); the
+    window_level TF existed only inside a JSON file. After: Slicer's mapping (vtkSlicerVolumeRenderingLogic::
+    SetWindowLevelToVolumeProp and SetThresholdToVolumeProp): black and opacity 0 up to -160, grey 0.5 and
+    opacity 0.5 at 40, white and opacity 1 from 240 on (1000 too), Slicer's shading (ambient 0.3, diffuse
+    0.6, specular 0.5, power 40); a third number sets the top opacity (0.2: 0.1 at the level); bad forms named."""
+    from rcq.errors import OptionError
+    from rcq.scan.render import prepare
+
+    rgb, a = _tf("window:400,40").eval_ref(np.array([-1000.0, -160.0, 40.0, 240.0, 1000.0]))
+    assert np.allclose(rgb[:, 0], [0, 0, 0.5, 1, 1]) and np.allclose(a, [0, 0, 0.5, 1, 1]), (rgb, a)
+    _, a = _tf("window:400,40,0.2").eval_ref(np.array([40.0, 500.0]))
+    assert np.allclose(a, [0.1, 0.2]), a
+    import nibabel as nib
+
+    v = np.full((16, 16, 16), -1000, np.int16)
+    v[4:12, 4:12, 4:12] = 60
+    nib.save(nib.Nifti1Image(v, np.diag([0.5, 0.5, 0.5, 1.0])), str(tmp_path / "ct.nii.gz"))
+    said = []
+    prep = prepare(str(tmp_path / "ct.nii.gz"), preset="window:400,40", warn=said.append, res=16)
+    assert prep.settings.shading == {"shading": "phong", "ambient": 0.3, "diffuse": 0.6, "specular": 0.5,
+                                     "shininess": 40.0}, prep.settings.shading
+    assert not said, said
+    for spec, msg in (("window:400", "window:W,L or window:W,L,A"), ("window:a,b", "window:W,L or window:W,L,A"),
+                      ("window:-5,40", "window width W must be > 0"), ("window:400,40,2", "top opacity A")):
+        with pytest.raises(OptionError, match=msg):
+            _tf(spec)

@@ -226,6 +226,8 @@ def load(name_or_path: str, data: np.ndarray | None = None, padding=None) -> Pre
                 raise OptionError(f"preset {name_or_path!r}: the suffix must be '@data' or '@LO,HI' with numbers "
                                   f"(got '@{m.group('to')}')") from None
         return rescaled(base, lo, hi, name_or_path)
+    if name_or_path.startswith("window:") and not os.path.exists(name_or_path):
+        return window_level(name_or_path)
     if name_or_path == "auto":
         if data is None:
             raise OptionError("preset 'auto' picks a preset from the data; no data given")
@@ -238,10 +240,43 @@ def load(name_or_path: str, data: np.ndarray | None = None, padding=None) -> Pre
             obj = foreign.read(name_or_path, obj)
         return from_json(obj, where=name_or_path)
     if name_or_path not in names():
-        raise OptionError(f"'preset' must be one of {', '.join(names())} or a .json file (got {name_or_path!r})")
+        raise OptionError(f"'preset' must be one of {', '.join(names())}, a .json file or window:W,L (got "
+                          f"{name_or_path!r})")
     path = resources.files(__name__.rsplit(".", 1)[0]).joinpath("presets", f"{name_or_path}.json")
     text = path.read_text(encoding="utf-8")
     return from_json(json.loads(text), where=name_or_path)
+
+
+def window_level(spec: str) -> Preset:
+    """``window:W,L[,A]``: the window/level of the radiologist's slice viewer as a volume TF, as 3D Slicer's
+    volume rendering takes it from the Volumes module (vtkSlicerVolumeRenderingLogic's
+    SetWindowLevelToVolumeProp and SetThresholdToVolumeProp, "Synchronize with Volumes module"): the colour
+    black up to L - W/2, a grey ramp to white at L + W/2, white above; the opacity 0 up to L - W/2, a linear
+    ramp to A (default 1, Slicer's) at L + W/2, held above; Slicer's shading (ambient 0.3, diffuse 0.6,
+    specular 0.5, power 40). Values are data values (HU for CT: W 400 L 40 soft tissue, W 1800 L 400 bone)."""
+    body = spec[len("window:"):]
+    try:
+        vals = [float(v) for v in body.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) not in (2, 3) or not all(np.isfinite(vals)):
+        raise OptionError(f"preset {spec!r}: 'window:' takes the window width and level, and optionally the top "
+                          f"opacity, as numbers: window:W,L or window:W,L,A (e.g. window:400,40; got {body!r})")
+    w, lev, a = (*vals, 1.0) if len(vals) == 2 else vals
+    if not w > 0:
+        raise OptionError(f"preset {spec!r}: the window width W must be > 0 (got {w:g})")
+    if not 0 <= a <= 1:
+        raise OptionError(f"preset {spec!r}: the top opacity A must lie in [0, 1] (got {a:g})")
+    lo, hi = lev - w / 2, lev + w / 2
+    if not hi > lo:  # a width under float64's resolution at this level
+        raise OptionError(f"preset {spec!r}: the window {w:g} is too narrow at level {lev:g}")
+    return from_json({"name": spec, "units": "data",
+                      "source": f"window/level W {w:g} L {lev:g} as 3D Slicer's volume rendering takes it from the "
+                                "Volumes module: grey and opacity ramps over [L - W/2, L + W/2]",
+                      "tf": {"type": "color_opacity", "color": [[lo, 0.0, 0.0, 0.0], [hi, 1.0, 1.0, 1.0]],
+                             "opacity": [[lo, 0.0], [hi, a]]},
+                      "shading": {"shading": "phong", "ambient": 0.3, "diffuse": 0.6, "specular": 0.5,
+                                  "shininess": 40.0}}, where=spec)
 
 
 def looks_like_ct(data: np.ndarray, padding=None) -> bool:
