@@ -430,7 +430,7 @@ def test_paraview_preset_file(tmp_path):
 
 
 @pytest.mark.parametrize("change, said", [
-    ({"ColorSpace": "Lab/CIEDE2000"}, "colour space 'Lab/CIEDE2000': rcq reads"),  # review28: others are read
+    ({"ColorSpace": "XYZ"}, "colour space 'XYZ': rcq reads"),  # review28, review34: VTK's spaces are read
     ({"IndexedColors": [1, 0, 0]}, "is categorical (IndexedColors"),
     ({"Points": [-1000, 0, 0.5, 1.4, 1500, 1, 0.5, 0]}, "opacity point 1 (x = -1000) has sharpness 1.4"),
     ("two", "holds 2 ParaView preset elements ('bone-ish', 'other'); name the one"),  # review34: or #NAME
@@ -615,8 +615,8 @@ def test_paraview_xml_colour_map(tmp_path):
     tf, _ = presets.resolve(presets.load(str(tmp_path / "maps.xml")), np.zeros(1))
     rgb, a = tf.eval_ref(np.array([300.0]))
     assert np.allclose(rgb[0], [0.9, 0.8, 0.6]) and np.allclose(a, [0.2])
-    (tmp_path / "div.xml").write_text(PV_XML.replace('space="RGB"', 'space="Lab/CIEDE2000"'), encoding="utf-8")
-    with pytest.raises(OptionError, match="colour space 'Lab/CIEDE2000'"):  # review28: Diverging is read
+    (tmp_path / "div.xml").write_text(PV_XML.replace('space="RGB"', 'space="XYZ"'), encoding="utf-8")
+    with pytest.raises(OptionError, match="colour space 'XYZ'"):  # review28, review34: VTK's spaces are read
         presets.load(str(tmp_path / "div.xml"))
 
 

@@ -78,13 +78,13 @@ def test_paraview_colour_spaces_match_vtk_everywhere(tmp_path, space):
     assert len(tf.points) <= 200
 
 
-def test_ciede2000_colour_space_is_refused_naming_lab(tmp_path):
-    """ParaView's Lab/CIEDE2000 (a path through L*a*b* by its colour difference) is the one colour space rcq
-    does not follow: refused naming it and Lab, the close one."""
+def test_unknown_colour_space_is_refused_naming_those_read(tmp_path):
+    """A colour space VTK does not have is refused naming the ones read (Lab/CIEDE2000 is read since review34,
+    tests/test_review34.py)."""
     from rcq.errors import OptionError
 
-    with pytest.raises(OptionError, match="'Lab/CIEDE2000'.*set the Color Space to Lab"):
-        _pv(tmp_path, ColorSpace="Lab/CIEDE2000")
+    with pytest.raises(OptionError, match="colour space 'XYZ': rcq reads 'RGB', 'HSV'.*'Lab/CIEDE2000'"):
+        _pv(tmp_path, ColorSpace="XYZ")
 
 
 def _hermite(s, mid, sharp, y1=0.0, y2=1.0):

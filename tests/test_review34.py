@@ -232,3 +232,53 @@ def test_window_level_preset(tmp_path):
                       ("window:-5,40", "window width W must be > 0"), ("window:400,40,2", "top opacity A")):
         with pytest.raises(OptionError, match=msg):
             _tf(spec)
+
+
+def test_lab_ciede2000_colour_space_is_followed_as_vtk(tmp_path):
+    """A ParaView user's colour map in the Lab/CIEDE2000 colour space (ParaView's Color Map Editor offers it
+    beside Lab): VTK's vtkCIEDE2000 walks the shortest path by the CIEDE2000 colour difference through a
+    17^3 grid of RGB colours, from the first colour snapped to the grid to the second.
+
+    Before: refused ("colour space 'Lab/CIEDE2000': rcq reads ..."). After: black to white goes along the
+    greys, each grid step weighted by its CIEDE2000 difference |dL*| / S_L: the middle at L* 50.008, grey
+    0.46641 (derived here by hand; VTK 9.7.2 gives 119/255 = 0.46667, rcq 0.46581); just past a node the
+    colour is the grid's, (0.23, 0.299, 0.754) -> (4, 5, 12)/16 = (0.25, 0.3125, 0.75), as VTK's (64, 80,
+    191)/255; with VTK: 2 random maps (3 nodes, random midpoints and sharpness) within 0.0045 of VTK's 8-bit
+    colours off the nodes (0.0039 at most measured on 40 such maps)."""
+    rgb, _ = _tf(_write(tmp_path, [{**GREYS, "ColorSpace": "Lab/CIEDE2000"}])).eval_ref(np.array([0.5]))
+    g = np.arange(17) / 16  # the grid's greys: L* by sRGB's curve and CIE's cube root (Y of a grey: its value)
+    y = np.where(g > 0.04045, ((g + 0.055) / 1.055) ** 2.4, g / 12.92)
+    lum = 116 * np.where(y > 0.008856, np.cbrt(y), 7.787 * y + 16 / 116) - 16
+    mid = 0.5 * (lum[1:] + lum[:-1])
+    steps = np.diff(lum) / (1 + 0.015 * (mid - 50) ** 2 / np.sqrt(20 + (mid - 50) ** 2))  # CIEDE2000 of greys
+    frac = np.concatenate([[0], np.cumsum(steps)]) / steps.sum()
+    f = (np.interp(0.5, frac, lum) + 16) / 116
+    want = 1.055 * (f**3) ** (1 / 2.4) - 0.055
+    assert abs(want - 0.46641) < 1e-5 and np.allclose(rgb[0], want, atol=1 / 510), (rgb, want)
+    rgb, _ = _tf(_write(tmp_path, [{**COOL_TO_WARM, "ColorSpace": "Lab/CIEDE2000",
+                                    "RGBPoints": [0, 0.23, 0.299, 0.754, 1, 0.706, 0.016, 0.150]}])
+                 ).eval_ref(np.array([0.0, 1e-5]))
+    assert np.allclose(rgb[0], [0.23, 0.299, 0.754]) and np.allclose(rgb[1], [0.25, 0.3125, 0.75], atol=1e-3), rgb
+    try:
+        import vtk
+    except ModuleNotFoundError:
+        return
+    from rcq.scan import vtkcurves
+
+    rng = np.random.default_rng(7)
+    q = np.linspace(0, 1, 20001)
+    for trial in range(2):
+        xs = np.array([0.0, rng.uniform(0.2, 0.8), 1.0])
+        nodes = np.column_stack([xs, rng.uniform(0, 1, (3, 3)), rng.uniform(0.05, 0.95, 3),
+                                 rng.uniform(0, 1, 3) if trial % 2 else np.zeros(3)])
+        c = vtk.vtkColorTransferFunction()
+        c.SetColorSpaceToLabCIEDE2000()
+        for r in nodes:
+            c.AddRGBPoint(*r)
+        ref = np.zeros(3 * len(q))
+        c.GetTable(0.0, 1.0, len(q), ref)
+        rows = vtkcurves.color_rows(nodes, "Lab/CIEDE2000")
+        mine = np.stack([np.interp(q, rows[:, 0], rows[:, j]) for j in (1, 2, 3)], -1)
+        err = np.abs(mine - ref.reshape(-1, 3)).max(axis=1)
+        err[np.isin(q, xs)] = 0  # at a node VTK's colour is already the grid's; rcq's a millionth later
+        assert err.max() <= 0.0045, (trial, err.max())

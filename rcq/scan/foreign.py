@@ -32,8 +32,9 @@
 VTK's curves are followed as VTK draws them (:mod:`rcq.scan.vtkcurves`): a midpoint other than 0.5 on a
 segment of sharpness 0 (VTK's knee: the halfway value at that fraction of the segment) becomes a point there;
 a sharpness above 0 (VTK's Hermite curves) and ParaView's colour spaces HSV, Lab, Prolab, Diverging
-(Moreland's) and Step are sampled into linear segments within 1/510 of VTK's curve. What rcq cannot render as
-the file means is refused, naming it: ParaView's Lab/CIEDE2000 colour space, a midpoint or sharpness outside
+(Moreland's), Step and Lab/CIEDE2000 are sampled into linear segments within 1/510 of VTK's curve. What rcq
+cannot render as
+the file means is refused, naming it: a colour space VTK does not have, a midpoint or sharpness outside
 [0, 1], a categorical (``IndexedColors``) preset, and a file with several presets that ``#NAME`` does not
 pick from. A gradient opacity that is not constant is left out with a warning (rcq's TF is 1D), as is a
 nearest-neighbour interpolation type (the grid is read trilinearly).

@@ -3,7 +3,8 @@
 ParaView and 3D Slicer store a TF as VTK's nodes: ``x``, a value (an RGB colour, an opacity), and for the
 segment to the next node a *midpoint* (the fraction of the segment where the curve is halfway) and a
 *sharpness* (0: linear; up to 1: a step at the midpoint, through Hermite curves). ParaView's colours are
-interpolated in a *colour space*: RGB, HSV, CIE L*a*b*, ProLab, Moreland's diverging (Msh) or Step.
+interpolated in a *colour space*: RGB, HSV, CIE L*a*b*, ProLab, Moreland's diverging (Msh), Step or
+Lab/CIEDE2000 (the shortest path by the CIEDE2000 colour difference through VTK's 17^3 grid of colours).
 
 rcq's TF is piecewise linear in RGB and opacity. A segment VTK draws as a straight line there (RGB or an
 opacity, sharpness 0) becomes exactly the line (with a knee at a midpoint other than 0.5). Any other segment
@@ -17,10 +18,15 @@ end's hue, so the curve leaves the node's colour at once) rcq's jumps over a mil
 Measured against VTK 9.7.2 (tests/test_review28.py and the same on random maps): Cool to Warm (Diverging)
 within 0.00185 with 35 points; 60 random maps of 3 nodes in each colour space and 60 random opacity curves
 (midpoints 0 to 1, sharpness 0 to 1) on 30001 values each within 1/510 but for at most 3 of the 1.8 million
-values a space, each within a millionth of a segment of a jump; up to 94 points a map.
+values a space, each within a millionth of a segment of a jump; up to 94 points a map. Lab/CIEDE2000 (40
+random maps of 3 nodes, midpoints and sharpness random) within 0.0039 of VTK's 8-bit colours on 30001
+values each (but at a node itself, where VTK's colour is already the grid's: rcq's from a millionth of the
+segment on), up to 64 points a map; VTK's path found in about 0.3 s a segment.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -30,9 +36,8 @@ from rcq.errors import OptionError
 TOLERANCE = 1.0 / 510.0
 #: VTK's values evaluated per segment, among which the knots are chosen
 DENSE = 2048
-#: the colour spaces read, as ParaView names them (``ColorSpace``; the XML's ``space``); ParaView's
-#: "Lab/CIEDE2000" (a path through L*a*b* by its colour difference) is not
-SPACES = ("RGB", "HSV", "Lab", "Diverging", "Step", "Prolab")
+#: the colour spaces read, as ParaView names them (``ColorSpace``; the XML's ``space``)
+SPACES = ("RGB", "HSV", "Lab", "Diverging", "Step", "Prolab", "Lab/CIEDE2000")
 
 # vtkMath's constants (D65, 2 degree observer), as VTK writes them
 _REF = np.array([0.9505, 1.000, 1.089])
@@ -164,6 +169,128 @@ def _diverging_run(s, m1, m2, adjust):
     return _lab_to_rgb(lab)
 
 
+# VTK's Lab/CIEDE2000 (vtkCIEDE2000.cxx: Zeyen et al., "Color Interpolation for Non-Euclidean Color Spaces",
+# 2018): the shortest path, by the CIEDE2000 colour difference, between the segment's ends snapped to a
+# 17^3 grid of RGB, through the grid's 26-neighbours (Dijkstra from the second colour, VTK's order of visits
+# and ties), followed in L*a*b* between the path's colours at their fractions of its length. VTK then rounds
+# the colour to 8 bits (it evaluates the path's own colour function by MapValue); rcq follows the curve before
+# that rounding (a staircase of 8-bit steps would take hundreds of points a segment), so its colours lie
+# within TOLERANCE of that curve and within 1/255 + TOLERANCE of VTK's rounded ones
+_GRID = 17
+
+
+def _delta_e2000(lab1, lab2):
+    """vtkCIEDE2000's GetCIEDeltaE2000 (k_L = k_C = k_H = 1), for arrays of L*a*b* rows."""
+    pi = np.pi
+    c1, c2 = np.hypot(lab1[..., 1], lab1[..., 2]), np.hypot(lab2[..., 1], lab2[..., 2])
+    bar_c = 0.5 * (c1 + c2)
+    g = 0.5 * (1.0 - np.sqrt(bar_c**7.0 / (bar_c**7.0 + 25.0**7.0)))
+    a1, a2 = (1.0 + g) * lab1[..., 1], (1.0 + g) * lab2[..., 1]
+    cp1, cp2 = np.sqrt(a1 * a1 + lab1[..., 2] ** 2), np.sqrt(a2 * a2 + lab2[..., 2] ** 2)
+
+    def hue(b, a):
+        h = np.arctan2(b, a)
+        h = np.where(h < 0.0, h + 2.0 * pi, h)
+        return np.where((b == 0.0) & (a == 0.0), 0.0, h)
+
+    h1, h2 = hue(lab1[..., 2], a1), hue(lab2[..., 2], a2)
+    dl, dc, prod = lab2[..., 0] - lab1[..., 0], cp2 - cp1, cp1 * cp2
+    dh = h2 - h1
+    dh = np.where(dh < -pi, dh + 2.0 * pi, np.where(dh > pi, dh - 2.0 * pi, dh))
+    dh = np.where(prod == 0.0, 0.0, dh)
+    d_h = 2.0 * np.sqrt(prod) * np.sin(0.5 * dh)
+    bar_l, bar_cp, hsum = 0.5 * (lab1[..., 0] + lab2[..., 0]), 0.5 * (cp1 + cp2), h1 + h2
+    bar_h = np.where(np.abs(h1 - h2) <= pi, 0.5 * hsum,
+                     np.where(hsum < 2.0 * pi, 0.5 * (hsum + 2.0 * pi), 0.5 * (hsum - 2.0 * pi)))
+    bar_h = np.where(prod == 0.0, hsum, bar_h)
+    t = (1.0 - 0.17 * np.cos(bar_h - pi * 30.0 / 180.0) + 0.24 * np.cos(2.0 * bar_h)
+         + 0.32 * np.cos(3.0 * bar_h + pi * 6.0 / 180.0) - 0.20 * np.cos(4.0 * bar_h - pi * 63.0 / 180.0))
+    theta = (pi * 30.0 / 180.0) * np.exp(-(((bar_h - pi * 275.0 / 180.0) / (pi * 25.0 / 180.0)) ** 2.0))
+    r_c = 2.0 * np.sqrt(bar_cp**7.0 / (bar_cp**7.0 + 25.0**7.0))
+    s_l = 1.0 + 0.015 * (bar_l - 50.0) ** 2.0 / np.sqrt(20.0 + (bar_l - 50.0) ** 2.0)
+    s_c, s_h = 1.0 + 0.045 * bar_cp, 1.0 + 0.015 * bar_cp * t
+    r_t = -np.sin(2.0 * theta) * r_c
+    with np.errstate(invalid="ignore"):
+        return np.sqrt((dl / s_l) ** 2.0 + (dc / s_c) ** 2.0 + (d_h / s_h) ** 2.0 + r_t * (dc / s_c) * (d_h / s_h))
+
+
+_EDGES: tuple | None = None
+
+
+def _edges():
+    """Each grid colour's neighbours (index, -1 beyond the grid) and CIEDE2000 distances, in VTK's order of
+    visits (z, then y, then x, each from -1 to +1)."""
+    global _EDGES
+    if _EDGES is None:
+        k, j, i = np.meshgrid(*(np.arange(_GRID),) * 3, indexing="ij")
+        pos = np.stack([i.ravel(), j.ravel(), k.ravel()], -1)  # index = i + 17 (j + 17 k)
+        lab = _rgb_to_lab(pos / (_GRID - 1.0))
+        steps = (-1, 0, 1)
+        offsets = [(dx, dy, dz) for dz in steps for dy in steps for dx in steps if (dx, dy, dz) != (0, 0, 0)]
+        nbr = np.full((len(pos), len(offsets)), -1, dtype=np.int64)
+        w = np.full((len(pos), len(offsets)), np.inf)
+        for c, off in enumerate(offsets):
+            q = pos + np.array(off)
+            ok = np.all((q >= 0) & (q < _GRID), axis=1)
+            idx = q[ok] @ np.array([1, _GRID, _GRID * _GRID])
+            nbr[ok, c] = idx
+            w[ok, c] = _delta_e2000(lab[ok], lab[idx])
+        _EDGES = (pos, nbr.tolist(), w.tolist(), [tuple(int(v) for v in p) for p in pos])
+    return _EDGES
+
+
+def _ciede_path(rgb1, rgb2):
+    """VTK's colour path from rgb1 to rgb2 (both snapped to the grid): its colours and fractions of its length."""
+    snap = [np.floor(np.asarray(c, float) * (_GRID - 1) + 0.5).astype(int) for c in (rgb1, rgb2)]
+    return _grid_path(*(int(p[0] + _GRID * (p[1] + _GRID * p[2])) for p in snap))
+
+
+@functools.lru_cache(maxsize=256)
+def _grid_path(i1: int, i2: int):
+    """The shortest path between grid colours i1 and i2, as vtkCIEDE2000's GetColorPath finds it."""
+    import heapq
+
+    pos, nbr, w, tup = _edges()  # tup: the positions as VTK's set orders its ties (x, y, z)
+    dist = [np.inf] * len(pos)
+    pred = [-1] * len(pos)
+    dist[i2] = 0.0
+    front = [(0.0, tup[i2], i2)]
+    while front:
+        d, _, cur = heapq.heappop(front)
+        if d > dist[cur]:
+            continue  # an entry VTK's set would have replaced
+        for n, dw in zip(nbr[cur], w[cur], strict=True):
+            if n >= 0:
+                nd = d + dw
+                if nd < dist[n]:
+                    dist[n], pred[n] = nd, cur
+                    heapq.heappush(front, (nd, tup[n], n))
+    total = dist[i1]
+    chain, cur = [i1], i1
+    while cur != i2:
+        cur = pred[cur]
+        chain.append(cur)
+    colours = pos[chain] / (_GRID - 1.0)
+    fractions = np.array([(total - dist[c]) / total if total > 0 else 0.0 for c in chain])
+    return colours, fractions
+
+
+def _ciede_colour(t, rgb1, rgb2, rounded: bool = False):
+    """vtkColorTransferFunctionInterpolateLABCIEDE2000 at fractions t of the path (``rounded``: to VTK's 8
+    bits, as VTK returns it)."""
+    colours, fractions = _ciede_path(rgb1, rgb2)
+    t = np.asarray(t, float)
+    if len(colours) == 1:
+        out = np.broadcast_to(colours[0], t.shape + (3,)).copy()
+    else:  # the path's colour function: linear in L*a*b* between its colours (VTK's Lab space), clamped
+        lab = _rgb_to_lab(colours)
+        k = np.clip(np.searchsorted(fractions, t, side="right") - 1, 0, len(fractions) - 2)
+        f0, f1 = fractions[k], fractions[k + 1]
+        u = np.clip((t - f0) / (f1 - f0), 0.0, 1.0)[:, None]
+        out = _lab_to_rgb((1 - u) * lab[k] + u * lab[k + 1])
+    return np.floor(out * 255.0 + 0.5) / 255.0 if rounded else out  # MapValue's 8 bits
+
+
 def _shape(s, mid, sharp, steps: bool = True):
     """VTK's position on a segment after its midpoint (linear) and, for a sharpness in [0.01, 0.99], its
     compression towards a step; and the Hermite weights (h1 + h2, h3 + h4 times the slope) of that curve.
@@ -211,6 +338,11 @@ def color_segment(s, rgb1, rgb2, mid: float, sharp: float, space: str, hsv_wrap:
             hsv = _interp(h1, h2, s, sharp, herm)
             hsv[:, 0] = np.where(hsv[:, 0] < 0, hsv[:, 0] + 1, hsv[:, 0])
             out = _hsv_to_rgb(hsv)
+    elif space == "Lab/CIEDE2000":
+        if sharp > 0.99:
+            out = _interp(rgb1, rgb2, s, sharp, herm)
+        else:  # VTK applies the Hermite shape to the position along the path (h2 + (1 - sharpness)(h3 + h4))
+            out = _ciede_colour(s if herm is None else herm[1] + (1.0 - sharp) * herm[2], rgb1, rgb2)
     elif space in ("Lab", "Prolab"):
         to, back = (_rgb_to_lab, _lab_to_rgb) if space == "Lab" else (_rgb_to_prolab, _prolab_to_rgb)
         out = _interp(rgb1, rgb2, s, sharp, herm) if sharp > 0.99 else back(_interp(to(rgb1), to(rgb2), s, sharp,
@@ -233,6 +365,8 @@ def opacity_segment(s, y1: float, y2: float, mid: float, sharp: float):
 
 def _linear_in_rgb(space: str, sharp: float, rgb1, rgb2) -> bool:
     if sharp >= 0.01:
+        return False
+    if space == "Lab/CIEDE2000":  # VTK snaps even equal ends to its grid
         return False
     if space == "RGB" or np.array_equal(rgb1, rgb2):
         return True
@@ -334,10 +468,7 @@ def color_rows(nodes, space: str = "RGB", hsv_wrap: bool = True, tol: float = TO
     nodes = np.asarray(nodes, dtype=np.float64).reshape(-1, 6)
     log = _check_log(nodes, log)
     if space not in SPACES:
-        hint = (" (ParaView's Lab/CIEDE2000 walks L*a*b* by its colour difference; Lab is close: set the Color "
-                "Space to Lab in ParaView's Color Map Editor and export again, or write \"ColorSpace\": \"Lab\")"
-                if space == "Lab/CIEDE2000" else "")
-        raise OptionError(f"colour space {space!r}: rcq reads {', '.join(map(repr, SPACES))}{hint}")
+        raise OptionError(f"colour space {space!r}: rcq reads {', '.join(map(repr, SPACES))}")
     if space == "Step":  # VTK 9's Step: the colour of the node above, from just past the node below on
         rows = [nodes[0, :4]]
         for i in range(1, len(nodes)):
