@@ -282,3 +282,27 @@ def test_lab_ciede2000_colour_space_is_followed_as_vtk(tmp_path):
         err = np.abs(mine - ref.reshape(-1, 3)).max(axis=1)
         err[np.isin(q, xs)] = 0  # at a node VTK's colour is already the grid's; rcq's a millionth later
         assert err.max() <= 0.0045, (trial, err.max())
+
+
+def test_paraview_written_xml_colour_map_takes_the_default_ramp(tmp_path):
+    """A ParaView user saves a colour map as XML, as ParaView 5 writes one (vtkSMTransferFunctionProxy::
+    SaveColorMap: indexedLookup="0", o="1" on every Point, a NaN colour), and passes it as --preset.
+
+    ParaView reads no opacity back from such a file (ConvertLegacyColorMapXMLToJSON takes x, r, g, b): the
+    opacity stays its default ramp. Before: rcq took o="1" as the opacity everywhere (1 per voxel at 0.25 and
+    at 0: every voxel opaque, the image the box's faces). After: the ramp over the map's range (0.25 at 0.25,
+    0 at 0), the colours the map's; an 'o' that varies is still read as the curve; a categorical map
+    (indexedLookup="1", Points without x) is refused as categorical (before: "transfer function: 'color' must
+    be finite", the missing x read as NaN)."""
+    from rcq.errors import OptionError
+
+    body = "".join(f'<Point x="{x}" r="{x}" g="{x}" b="{x}" o="1"/>' for x in (0, 0.5, 1))
+    (tmp_path / "pv.xml").write_text(f'<ColorMaps><ColorMap name="g" indexedLookup="0" space="RGB">{body}'
+                                     '<NaN r="1" g="1" b="0"/></ColorMap></ColorMaps>', encoding="utf-8")
+    rgb, a = _tf(str(tmp_path / "pv.xml")).eval_ref(np.array([0.0, 0.25, 1.0]))
+    assert np.allclose(a, [0, 0.25, 1]) and np.allclose(rgb[1], 0.25), (rgb, a)
+    body = "".join(f'<Point r="{c}" g="0" b="0" o="1"/>' for c in (0, 0.5, 1))
+    (tmp_path / "cat.xml").write_text(f'<ColorMap name="labels" indexedLookup="1">{body}</ColorMap>',
+                                      encoding="utf-8")
+    with pytest.raises(OptionError, match="ColorMap 'labels' is categorical"):
+        _tf(str(tmp_path / "cat.xml"))

@@ -27,7 +27,9 @@
 * **Slicer's XML** (its ``presets.xml``, a ``.mrml`` scene): the ``VolumeProperty`` elements, whose
   ``scalarOpacity``, ``gradientOpacity`` and ``colorTransfer`` attributes are the ``.vp`` lines; and
   **ParaView's XML colour maps** (``<ColorMap name space>`` of ``<Point x o r g b/>``). A file of several
-  takes ``FILE#NAME``.
+  takes ``FILE#NAME``. ParaView reads no opacity from these (its ConvertLegacyColorMapXMLToJSON) and writes
+  ``o="1"`` on every Point: a map whose ``o`` is missing or the same everywhere takes ParaView's default
+  opacity ramp; an ``o`` that varies is read as the opacity curve. ``indexedLookup`` maps are refused.
 
 VTK's curves are followed as VTK draws them (:mod:`rcq.scan.vtkcurves`): a midpoint other than 0.5 on a
 segment of sharpness 0 (VTK's knee: the halfway value at that fraction of the segment) becomes a point there;
@@ -334,6 +336,9 @@ def read_xml(path: str, name: str | None = None) -> dict:
     if maps:
         e = _pick(maps, name, path, "ParaView ColorMap")
         cmap = e.get("name", "")
+        if e.get("indexedLookup", "false").lower() in ("true", "1"):  # ParaView writes "1", reads "true"
+            raise OptionError(f"{path}: ParaView ColorMap {cmap!r} is categorical (indexedLookup: a colour per "
+                              "label); rcq's TF is continuous: use a colour map with x on its Points")
         space = e.get("space", "RGB")
         wrap = space == "Wrapped"  # ParaView's SaveColorMap: HSV with HSVWrap on is written "Wrapped"
         space = "HSV" if wrap else space
@@ -344,7 +349,10 @@ def read_xml(path: str, name: str | None = None) -> dict:
                               "numbers") from None
         if rows.size == 0:
             raise OptionError(f"{path}: ParaView ColorMap {cmap!r} has no Point")
-        ramp = bool(np.isnan(rows[:, 4]).all())  # colours only: ParaView's default opacity ramp, as for JSON
+        # ParaView reads no opacity from its XML colour maps (ConvertLegacyColorMapXMLToJSON: x, r, g, b) and
+        # writes o="1" on every Point (SaveColorMap): no 'o', or one 'o' for all, is a map of colours only, and
+        # takes ParaView's default opacity ramp, as in ParaView; 'o' that varies is an opacity curve meant
+        ramp = bool(np.isnan(rows[:, 4]).all()) or bool(np.all(rows[:, 4] == rows[0, 4]))
         if ramp:
             rows[:, 4] = 0.0
         elif np.isnan(rows[:, 4]).any():
@@ -359,8 +367,9 @@ def read_xml(path: str, name: str | None = None) -> dict:
         return {"name": cmap or os.path.basename(path), "units": "data",
                 "source": f"ParaView XML colour map {cmap!r} ({os.path.basename(path)})"
                 + (f", its {space} colour space sampled as VTK interpolates it" if space != "RGB" else "")
-                + (", its opacity ParaView's default ramp 0 to 1 over the colour map's range (no 'o' on its "
-                   "Points)" if ramp else ""),
+                + (", its opacity ParaView's default ramp 0 to 1 over the colour map's range (its Points give no "
+                   "opacity curve: no 'o', or the same 'o' on each, as ParaView writes o=\"1\"; ParaView reads "
+                   "none)" if ramp else ""),
                 "tf": {"type": "color_opacity", "color": color.tolist(), "opacity": opacity.tolist()},
                 "opacity_unit_paraview": True}
     raise OptionError(f"{path}: holds neither a 3D Slicer VolumeProperty nor a ParaView ColorMap")
