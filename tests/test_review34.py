@@ -306,3 +306,16 @@ def test_paraview_written_xml_colour_map_takes_the_default_ramp(tmp_path):
                                       encoding="utf-8")
     with pytest.raises(OptionError, match="ColorMap 'labels' is categorical"):
         _tf(str(tmp_path / "cat.xml"))
+
+
+def test_continuous_preset_with_annotations_is_read(tmp_path):
+    """A ParaView user annotates a continuous colour map (Color Map Editor: Annotations, labels on the legend)
+    and exports it: "RGBPoints" and "Annotations", no "IndexedColors". ParaView's ApplyPreset takes a preset
+    as categorical by "IndexedColors" alone. Before: refused as categorical; after: read (grey 0.3 at 0.3),
+    and one with "IndexedColors" is still refused."""
+    from rcq.errors import OptionError
+
+    rgb, _ = _tf(_write(tmp_path, [{**GREYS, "Annotations": ["0", "air", "1", "bone"]}])).eval_ref(np.array([0.3]))
+    assert np.allclose(rgb, 0.3), rgb
+    with pytest.raises(OptionError, match="is categorical"):
+        _tf(_write(tmp_path, [{**GREYS, "IndexedColors": [1, 0, 0, 0, 1, 0]}]))

@@ -223,7 +223,9 @@ def from_paraview(obj, where: str, name: str | None = None) -> dict:
     else:
         p = presets[0]
     name = p.get("Name", os.path.basename(where))
-    if "IndexedColors" in p or "Annotations" in p:
+    # categorical as ParaView's ApplyPreset tells it: by "IndexedColors" (a continuous map's "Annotations" are
+    # labels on its colour legend, nothing rcq draws)
+    if "IndexedColors" in p or ("Annotations" in p and not p.get("RGBPoints")):
         raise OptionError(f"{where}: ParaView preset {name!r} is categorical (IndexedColors: a colour per label); "
                           "rcq's TF is continuous: use a preset with RGBPoints")
     space = p.get("ColorSpace", "RGB")
