@@ -78,13 +78,13 @@ def test_paraview_colour_spaces_match_vtk_everywhere(tmp_path, space):
     assert len(tf.points) <= 200
 
 
-def test_ciede2000_colour_space_is_refused_naming_lab(tmp_path):
-    """ParaView's Lab/CIEDE2000 (a path through L*a*b* by its colour difference) is the one colour space rcq
-    does not follow: refused naming it and Lab, the close one."""
+def test_unknown_colour_space_is_refused_naming_those_read(tmp_path):
+    """A colour space VTK does not have is refused naming the ones read (Lab/CIEDE2000 is read since review34,
+    tests/test_review34.py)."""
     from rcq.errors import OptionError
 
-    with pytest.raises(OptionError, match="'Lab/CIEDE2000'.*set the Color Space to Lab"):
-        _pv(tmp_path, ColorSpace="Lab/CIEDE2000")
+    with pytest.raises(OptionError, match="colour space 'XYZ': rcq reads 'RGB', 'HSV'.*'Lab/CIEDE2000'"):
+        _pv(tmp_path, ColorSpace="XYZ")
 
 
 def _hermite(s, mid, sharp, y1=0.0, y2=1.0):
@@ -274,9 +274,9 @@ def test_pvti_pieces_are_put_together(tmp_path):
 
     Before: ``rcq: error: unknown scan type 'ct.pvti'`` (or the .vti reader: 'VTK XML of type 'PImageData''). After:
     the pieces (here, written by hand: a 3x2x4 grid in two pieces of z 0..2 and 2..3, sharing the plane z = 2,
-    as VTK's point-data pieces do) are put together: the values v = x + 3 y + 6 z everywhere, the geometry that
-    of the pieces (voxel (0, 0, 1) at (1, 2, 4.2), as the single .vti's); a missing piece file and a gap in the
-    whole extent are named."""
+    as VTK's point-data pieces do) are put together: the values v = x + 3 y + 6 z everywhere, the geometry the
+    .pvti's (voxel (0, 0, 1) at (1, 2, 4.2); the pieces' Direction not applied, as VTK's reader does not:
+    review34); a missing piece file and a gap in the whole extent are named."""
     from rcq.errors import SceneError
     from rcq.io.readers import read_scan
     from tests.test_review21 import _voxel_centre_lps
@@ -287,7 +287,8 @@ def test_pvti_pieces_are_put_together(tmp_path):
     scan = read_scan(path)
     assert scan.data.dtype == np.int16 and np.array_equal(scan.data, v)
     assert np.allclose(_voxel_centre_lps(scan, (0, 0, 1)), (1, 2, 4.2), atol=1e-12)
-    assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (1, 2.5, 3), atol=1e-12)
+    # the pieces' Direction is not applied, as VTK's .pvti reader (ParaView's) does not: review34
+    assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (1.5, 2, 3), atol=1e-12)
     (tmp_path / "ct_1.vti").unlink()
     with pytest.raises(SceneError, match="Piece 2's file 'ct_1.vti' does not exist"):
         read_scan(path)
@@ -402,8 +403,7 @@ def test_paraview_hsv_wrap_and_log_scale(tmp_path):
     Before this fix (the colour-space commit): an HSV preset red to blue went through magenta (1, 0, 1) at its
     middle, where ParaView shows green (0, 1, 0); "UseLogScale" was passed over (a colour ramp 1 to 1000 gave
     its middle colour at 500, ParaView at 31.6). After: green, magenta with "HSVWrap": 1 or space="Wrapped",
-    the middle at 31.6 (10^1.5) with the opacity 0.5 there; '@' on a log preset is refused."""
-    from rcq.errors import OptionError
+    the middle at 31.6 (10^1.5) with the opacity 0.5 there."""
     from rcq.scan import presets
 
     tf = _pv(tmp_path, ColorSpace="HSV", RGBPoints=[0, 1, 0, 0, 1, 0, 0, 1], HSVWrap=1)
@@ -418,8 +418,7 @@ def test_paraview_hsv_wrap_and_log_scale(tmp_path):
     tf = _pv(tmp_path, RGBPoints=[1, 0, 0, 0, 1000, 1, 1, 1], Points=[1, 0, 0.5, 0, 1000, 1, 0.5, 0], UseLogScale=1)
     rgb, a = tf.eval_ref(np.array([10**1.5, 500.0]))
     assert np.allclose(rgb[0], 0.5, atol=2e-3) and abs(a[0] - 0.5) < 2e-3 and rgb[1, 0] > 0.85, (rgb, a)
-    with pytest.raises(OptionError, match="on a log scale .* which '@' cannot rescale"):
-        presets.load(str(tmp_path / "pv.json") + "@0,1", np.zeros(1))
+    # '@' on a log preset: rescaled in log space since review34 (tests/test_review34.py)
     try:
         import vtk  # noqa: F401
     except ModuleNotFoundError:

@@ -9,7 +9,8 @@ A preset is a JSON object::
 
 (and ``"opacity_unit_paraview": true``: the opacities per ParaView's default unit distance for the scan, its
 bounds' diagonal over the cube root of its cell count; ``"log_scale": true`` where the TF was sampled on a
-log10 scale of the value, ParaView's UseLogScale: such a preset takes no ``@`` rescaling). ``--preset
+log10 scale of the value, ParaView's UseLogScale, or VTK's nodes it was sampled from, which ``@`` rescales in
+log space as ParaView does). ``--preset
 NAME@data`` rescales a preset in data units to the scan's range, ``NAME@LO,HI`` to [LO, HI]
 (:func:`rescaled`, ParaView's Rescale to data / custom range).
 
@@ -67,8 +68,11 @@ class Preset:
     #: or ParaView's default for the scan (its ScalarOpacityUnitDistance: the bounds' diagonal over the cube
     #: root of the number of cells, vtkSMBoundsDomain's approximate_cell_length): a ParaView preset's own
     opacity_unit_paraview: bool = False
-    #: the TF was sampled on a log10 scale of the value (ParaView's UseLogScale): '@' rescaling refused
+    #: the TF was sampled on a log10 scale of the value (ParaView's UseLogScale)
     log_scale: bool = False
+    #: and VTK's nodes it was sampled from (a ParaView preset's: ``color``, ``opacity``, ``space``,
+    #: ``hsv_wrap``), which '@' rescales in log space and samples again, as ParaView rescales a log map
+    log_nodes: dict | None = field(default=None, repr=False)
 
     def unit_distance(self, spacing, shape=None) -> float:
         """raycast's ``opacity_unit_distance`` for a scan of ``spacing`` (mm, x y z) and ``shape`` (its data's,
@@ -125,10 +129,15 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
     if sum(map(bool, (unit, voxels, paraview))) > 1:
         raise OptionError(f"{where}: give one of 'opacity_unit_distance' (mm), 'opacity_unit_voxels' and "
                           "'opacity_unit_paraview'")
+    log = obj.get("log_scale", False)
+    if not isinstance(log, (bool, dict)) or (isinstance(log, dict) and not {"color", "opacity"} <= set(log)):
+        raise OptionError(f"{where}: 'log_scale' must be true or false (or VTK's nodes: an object with 'color' "
+                          f"and 'opacity', as rcq writes for a ParaView preset) (got {log!r:.60})")
     preset = Preset(name=obj.get("name", where), tf=obj["tf"], units=units, shading=dict(shading),
                     description=obj.get("description", ""), source=obj.get("source", ""),
                     opacity_unit_distance=float(unit), opacity_unit_voxels=float(voxels),
-                    opacity_unit_paraview=paraview, log_scale=bool(obj.get("log_scale", False)))
+                    opacity_unit_paraview=paraview, log_scale=bool(log),
+                    log_nodes=log if isinstance(log, dict) else None)
     if units == "data":
         transfer.from_json(preset.tf)  # validate now, with the file's name in the error
     elif preset.tf.get("type") not in ("linear", "color_opacity", "colormap"):
@@ -152,12 +161,17 @@ def rescaled(preset: Preset, lo: float, hi: float, where: str) -> Preset:
     if preset.units != "data":
         raise OptionError(f"{where}: a preset in percentile units follows each scan already; '@' rescales a "
                           "preset in data units")
-    if preset.log_scale:
-        raise OptionError(f"{where}: its TF is on a log scale (ParaView's UseLogScale), which '@' cannot rescale "
-                          "linearly: rescale it in ParaView (Rescale to data range) and export it again")
+    if preset.log_scale and preset.log_nodes is None:
+        raise OptionError(f"{where}: its TF was sampled on a log scale and holds no VTK nodes to rescale in log "
+                          "space: pass the ParaView preset file itself with '@', or rescale it in ParaView")
     if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
         raise OptionError(f"{where}: the range to rescale to must be finite lo < hi (got {lo:g}, {hi:g}); a "
                           "constant scan has no range to rescale to")
+    if preset.log_nodes is not None:  # ParaView rescales a log map in log space: VTK's nodes, sampled again
+        tf, lo, hi = foreign.rescale_log(preset.log_nodes, lo, hi, where)
+        transfer.from_json(tf)
+        return dataclasses.replace(preset, tf=tf, source=f"{preset.source}; rescaled to [{lo:g}, {hi:g}] in log "
+                                                         "space, as ParaView rescales a log-scale map")
     tf = copy.deepcopy(preset.tf)
     kind = tf.get("type")
 
@@ -212,23 +226,57 @@ def load(name_or_path: str, data: np.ndarray | None = None, padding=None) -> Pre
                 raise OptionError(f"preset {name_or_path!r}: the suffix must be '@data' or '@LO,HI' with numbers "
                                   f"(got '@{m.group('to')}')") from None
         return rescaled(base, lo, hi, name_or_path)
+    if name_or_path.startswith("window:") and not os.path.exists(name_or_path):
+        return window_level(name_or_path)
     if name_or_path == "auto":
         if data is None:
             raise OptionError("preset 'auto' picks a preset from the data; no data given")
         name_or_path = "ct-bone" if looks_like_ct(data, padding) else "mr-generic"
-    if name_or_path.lower().endswith(foreign.SUFFIXES) or (  # 3D Slicer's and ParaView's files
-            "#" in name_or_path and name_or_path.rsplit("#", 1)[0].lower().endswith(foreign.XML_SUFFIXES)):
-        return from_json(foreign.read(name_or_path), where=name_or_path)
+    if name_or_path.lower().endswith(foreign.SUFFIXES) or foreign.split_name(name_or_path)[1] is not None:
+        return from_json(foreign.read(name_or_path), where=name_or_path)  # 3D Slicer's and ParaView's files
     if name_or_path.endswith(".json") or os.sep in name_or_path:
         obj = read_json(name_or_path, "preset file")
         if foreign.is_foreign(obj):  # a ParaView preset file, a Slicer JSON volume property
             obj = foreign.read(name_or_path, obj)
         return from_json(obj, where=name_or_path)
     if name_or_path not in names():
-        raise OptionError(f"'preset' must be one of {', '.join(names())} or a .json file (got {name_or_path!r})")
+        raise OptionError(f"'preset' must be one of {', '.join(names())}, a .json file or window:W,L (got "
+                          f"{name_or_path!r})")
     path = resources.files(__name__.rsplit(".", 1)[0]).joinpath("presets", f"{name_or_path}.json")
     text = path.read_text(encoding="utf-8")
     return from_json(json.loads(text), where=name_or_path)
+
+
+def window_level(spec: str) -> Preset:
+    """``window:W,L[,A]``: the window/level of the radiologist's slice viewer as a volume TF, as 3D Slicer's
+    volume rendering takes it from the Volumes module (vtkSlicerVolumeRenderingLogic's
+    SetWindowLevelToVolumeProp and SetThresholdToVolumeProp, "Synchronize with Volumes module"): the colour
+    black up to L - W/2, a grey ramp to white at L + W/2, white above; the opacity 0 up to L - W/2, a linear
+    ramp to A (default 1, Slicer's) at L + W/2, held above; Slicer's shading (ambient 0.3, diffuse 0.6,
+    specular 0.5, power 40). Values are data values (HU for CT: W 400 L 40 soft tissue, W 1800 L 400 bone)."""
+    body = spec[len("window:"):]
+    try:
+        vals = [float(v) for v in body.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) not in (2, 3) or not all(np.isfinite(vals)):
+        raise OptionError(f"preset {spec!r}: 'window:' takes the window width and level, and optionally the top "
+                          f"opacity, as numbers: window:W,L or window:W,L,A (e.g. window:400,40; got {body!r})")
+    w, lev, a = (*vals, 1.0) if len(vals) == 2 else vals
+    if not w > 0:
+        raise OptionError(f"preset {spec!r}: the window width W must be > 0 (got {w:g})")
+    if not 0 <= a <= 1:
+        raise OptionError(f"preset {spec!r}: the top opacity A must lie in [0, 1] (got {a:g})")
+    lo, hi = lev - w / 2, lev + w / 2
+    if not hi > lo:  # a width under float64's resolution at this level
+        raise OptionError(f"preset {spec!r}: the window {w:g} is too narrow at level {lev:g}")
+    return from_json({"name": spec, "units": "data",
+                      "source": f"window/level W {w:g} L {lev:g} as 3D Slicer's volume rendering takes it from the "
+                                "Volumes module: grey and opacity ramps over [L - W/2, L + W/2]",
+                      "tf": {"type": "color_opacity", "color": [[lo, 0.0, 0.0, 0.0], [hi, 1.0, 1.0, 1.0]],
+                             "opacity": [[lo, 0.0], [hi, a]]},
+                      "shading": {"shading": "phong", "ambient": 0.3, "diffuse": 0.6, "specular": 0.5,
+                                  "shininess": 40.0}}, where=spec)
 
 
 def looks_like_ct(data: np.ndarray, padding=None) -> bool:
