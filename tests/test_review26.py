@@ -326,6 +326,8 @@ def test_sigterm_stops_a_sweep_as_ctrl_c_does(tmp_path):
            f"samples_per_voxel={values}", "-D", "res=16", "--spp", "1", "-o", str(tmp_path / "out")]
     p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     first = p.stdout.readline()
+    while first and not first.startswith("["):  # a slow machine's "checking the 12 combinations ..." line first
+        first = p.stdout.readline()
     assert first.startswith("[1/12]"), (first, p.stderr.read() if p.poll() is not None else "")
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=120)
