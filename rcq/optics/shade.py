@@ -12,7 +12,9 @@ data gradient g (:mod:`rcq.volume.gradient`): with the unit normal
 for lights i with unit direction :math:`L_i` towards the light and
 irradiance :math:`E_i` (a ``directional`` emitter's irradiance, a ``point``
 emitter's intensity over the squared distance). Where the gradient is zero
-there is no normal: only the ambient term remains.
+there is no normal: only the ambient term remains. A light straight behind
+the sample (:math:`L_i = -V`: a backlight shining into the camera) has no
+half vector: it adds no highlight (and no diffuse term, since n faces V).
 """
 
 from __future__ import annotations
@@ -102,6 +104,14 @@ def _scaled(g):
     return g * dr.select(k > 0.0, dr.rcp(dr.select(k > 0.0, k, 1.0)), 0.0), k
 
 
+def _half_vector(L, V):
+    """Dr.Jit: ``(L + V) / |L + V|``, and 0 where L = -V (a light straight behind the sample, shining into
+    the camera: no half vector, so no highlight), where ``dr.normalize`` gives 0 * inf = NaN."""
+    H = L + V
+    h2 = dr.squared_norm(H)
+    return H * dr.rsqrt(dr.select(h2 > 0.0, h2, 1.0))
+
+
 def gradient_norm(g):
     """|g| without overflow or underflow of its square (Levoy's TF: a gradient magnitude of 1e20 or 1e-20)."""
     gs, k = _scaled(g)
@@ -133,7 +143,7 @@ def blinn_phong_factors(g, V, x, lights, phong: Phong):
         L, E = light.at(x)
         diffuse += dr.maximum(dr.dot(n, L), 0.0) * E
         if _specular_on(phong):
-            H = dr.normalize(L + V)
+            H = _half_vector(L, V)
             cos = dr.maximum(dr.dot(n, H), 0.0)
             if chain:
                 spec += dr.power(cos, shininess) * E
@@ -157,6 +167,7 @@ def blinn_phong_ref(c, g, V, x, lights, phong: Phong):
         L, E = light.at_ref(x)
         diffuse += np.maximum(np.sum(n * L, axis=-1, keepdims=True), 0.0) * E
         H = L + V
-        H = H / np.linalg.norm(H, axis=-1, keepdims=True)
+        norm_h = np.linalg.norm(H, axis=-1, keepdims=True)
+        H = np.where(norm_h > 0, H / np.where(norm_h > 0, norm_h, 1.0), 0.0)  # L = -V: no highlight
         spec += np.maximum(np.sum(n * H, axis=-1, keepdims=True), 0.0) ** phong.shininess * E
     return c * (phong.ambient + phong.diffuse * diffuse) + phong.specular * spec
