@@ -133,3 +133,41 @@ def test_phong_backlight_gradient_is_finite():
     assert g["specular"] == 0.0
     T = (1.0 - float(np.float32(0.3)))**8
     assert abs(g["ambient"] - C0.mean() * (1 - T)) < 1e-6
+
+
+# --------------------------------------------------------------------------
+# opacity correction under sub- and supersampling; the twin without it
+
+
+@pytest.mark.parametrize("mode", ["linear", "physical"])
+@pytest.mark.parametrize("f", [0.5, 4.0])
+@pytest.mark.parametrize("corrected", [True, False])
+def test_opacity_correction_under_sub_and_supersampling_matches_the_twin(mode, f, corrected):
+    """A smooth z profile (8 voxels, 0.5 + 0.4 sin 6z) at f = 0.5 and 4, with and without
+    ``opacity_correction``, against :func:`march_ref` on the camera's ray; a uniform slab against the
+    analytic value.
+
+    User's steps: ``mi.load_dict`` with ``samples_per_voxel`` f and ``opacity_correction`` (a TF, or
+    physical mode); ``mi.render``; the twin with ``scene.integrator().options``.
+
+    Before: ``march_ref`` ignored ``opacity_correction=false`` (it weighed every sample by its length):
+    it disagreed with the kernel by 0.060 (TF, f = 0.5), 0.0016 (TF, f = 4), 0.21 and 0.32 (physical,
+    f = 0.5 and 4; the kernel's T at f = 4 is 0.017, the twin's 0.33). After: every sample weighs one
+    voxel length h in the twin too: agreement within 3e-8 in all eight cases (measured). The uniform
+    slab (opacity a = 0.3, 8 voxels, head-on): n = 8 f samples; corrected T = 0.7^8 at any f,
+    uncorrected T = 0.7^n (n = 4 at f = 0.5: 0.24; 32 at f = 4: 1.1e-5).
+    """
+    prof = 0.5 + 0.4 * np.sin(6 * np.linspace(0.0, 1.0, 8))
+    integ = {"samples_per_voxel": f, "opacity_correction": corrected}
+    if mode == "linear":
+        integ.update(tf="linear", tf_points="0 1 0.5 0.25 0.3; 1 0.2 0.5 1 0.6")
+    scene, img = _render(_scene(_profile(prof), integ))
+    assert np.all(np.isfinite(img))
+    twin, _ = _twin(scene)
+    assert np.abs(img[..., :3] - twin).max() < 1e-6
+    if mode == "linear":
+        scene, img = _render(_scene(_profile(np.full(8, 0.5)), {**integ, "tf_points": _flat_tf(0.3)}))
+        a = float(np.float32(0.3))
+        T = (1 - a) ** (8 if corrected else 8 * f)
+        assert np.abs(img[..., :3] - (C0 * (1 - T) + BG * T)).max() < 1e-6
+        assert np.abs(_twin(scene)[1] - T) < 1e-12

@@ -57,15 +57,17 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
         s, e = segments.bounds(float(i), t0, t1, dt, n, xp=segments.NUMPY)
         length = e - s
         p = a + b * (0.5 * (s + e))[:, None]
+        # opacity_correction=false: every sample weighs one voxel length h (one TF opacity), as the kernel's
+        weigh = length if opts.opacity_correction else voxel_length
         if opts.tf is None:
-            tau = np.maximum(lookup_ref(data, p, grid.wrap, grid.filter), 0.0) * scale * length
+            tau = np.maximum(lookup_ref(data, p, grid.wrap, grid.filter), 0.0) * scale * weigh
         else:
             if rgba is None:
                 rgb, alpha = _post_ref(grid, opts, p, o + d * (0.5 * (s + e))[:, None], -d, lights)
             else:
                 rgb, alpha = goss_or_trilinear_ref(rgba, p, opts.interpolation, grid.wrap, grid.filter)
             with np.errstate(divide="ignore"):
-                tau = -np.log1p(-alpha) * length / opts.opacity_unit(voxel_length)
+                tau = -np.log1p(-alpha) * (weigh / opts.opacity_unit(voxel_length))
             tau = np.where(live, tau, 0.0)
             C += (T * -np.expm1(-tau))[:, None] * rgb
         tau = np.where(live, tau, 0.0)  # rays that are done (or missed) add nothing
