@@ -526,6 +526,22 @@ class VolumeRenderer:
             raise OptionError("raycast: every volume is rendered in physical mode or every one with a TF; "
                               + ", ".join(f"{k!r} {'physical' if v else 'TF'}" for k, v in modes.items()))
 
+    def _check_fixed_background(self, scene) -> None:
+        """Fixed point back to front starts its N-bit buffer, whose values lie in [0, 1], from the environment
+        seen behind the volume (rcq.optics.composite.fixed): an environment brighter than 1 would be clipped
+        to 1 there, silently (front to back adds it after the buffer, in float). Refused, naming what to
+        change."""
+        opts = self.options
+        if not (opts.accumulation_bits > 0 and opts.compositing == "back_to_front" and not opts.hide_emitters):
+            return
+        top = environment_bound(scene)
+        if top > 1.0:
+            raise OptionError(
+                f"raycast: accumulation_bits={opts.accumulation_bits} with compositing='back_to_front' starts the "
+                f"fixed-point buffer (values in [0, 1]) from the environment, whose radiance here reaches {top:g}: "
+                "it would be clipped to 1; use compositing='front_to_back' (the environment added after the "
+                "buffer), hide_emitters=true, or an environment of radiance at most 1")
+
     def _tf_key(self, g: Grid) -> str:
         """The id ``volume_tf`` gives ``g``'s TF under: that of whichever of its shapes it names (a medium in
         several shapes is one volume), else its first shape's."""
@@ -661,6 +677,7 @@ class VolumeRenderer:
         """One plan per volume (its own TF from ``volume_tf``, its own caches), sharing one compositor."""
         grids = self.grids(scene)
         self._check_volume_tf(grids)  # again: set_options may have changed volume_tf since the grids were read
+        self._check_fixed_background(scene)
         lights, view = self._lights_and_view(scene)
         behind = self.behind(scene, grids)
         if len(grids) == 1:
