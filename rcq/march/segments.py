@@ -39,6 +39,9 @@ def count(t0, t1, dt, offset=0.0, xp=dr):
 
 def bounds(j, t0, t1, dt, n, offset=0.0, xp=dr):
     """``(s, e)``: the start and end of segment j (a float array)."""
-    s = xp.maximum(xp.fma(j, dt, t0) - offset, t0)
     e = xp.select(j + 1.0 >= n, t1, xp.minimum(xp.fma(j + 1.0, dt, t0) - offset, t1))
+    # The start is clamped to the end: in float32 the last segment's t0 + j dt can round past t1 (review36:
+    # 42 of 2 M random intervals, lengths down to -2.4e-7), and a negative length would give a negative
+    # corrected opacity.
+    s = xp.minimum(xp.maximum(xp.fma(j, dt, t0) - offset, t0), e)
     return s, e
