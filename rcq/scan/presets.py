@@ -17,7 +17,9 @@ NAME@data`` rescales a preset in data units to the scan's range, ``NAME@LO,HI`` 
 ``units: "percentile"``: they are percentiles (0 to 100) of the scan's voxels
 *above its minimum* (so that the background of a masked MR, or the padding
 of a CT, does not fill the low percentiles), resolved against each scan by
-:func:`resolve`.
+:func:`resolve`; the scanner's padding (DICOM's Pixel Padding Value and
+Range Limit, or a value below -3100 that many voxels hold) is left out
+first, as it is of ``@data``'s range.
 
 The bundled presets live in ``rcq/scan/presets/*.json``, each with its
 source: CT bone, soft tissue, lung and angiography and MR default and T2
@@ -204,7 +206,11 @@ def load(name_or_path: str, data: np.ndarray | None = None, padding=None) -> Pre
             finite = finite[np.isfinite(finite)]
             if finite.size == 0:
                 raise OptionError(f"preset {name_or_path!r}: '@data': the scan has no finite value")
-            lo, hi = float(finite.min()), float(finite.max())
+            from rcq.scan.check import own_range
+
+            # the scanner's padding (the file's, or a value below -3100 that many voxels hold) is no data
+            lo, hi = own_range(np.asarray(data), padding)[:2] if finite.size == np.size(data) else \
+                (float(finite.min()), float(finite.max()))
         else:
             try:
                 lo, hi = (float(v) for v in m.group("to").split(","))
@@ -260,9 +266,16 @@ def looks_like_ct(data: np.ndarray, padding=None) -> bool:
     return -3100 <= lo <= -900 and float(np.percentile(sub, 99)) <= 4000
 
 
-def _percentiles(data: np.ndarray, ps) -> np.ndarray:
-    """Percentiles of the voxels above the minimum, nudged to be strictly increasing where ps are."""
+def _percentiles(data: np.ndarray, ps, padding=None) -> np.ndarray:
+    """Percentiles of the voxels above the minimum, nudged to be strictly increasing where ps are; the
+    scanner's padding voxels (:func:`rcq.scan.check.padding_value`: ``padding``, the file's range, or a value
+    below -3100 that many voxels hold) left out first, so that the minimum is the data's own."""
+    from rcq.scan.check import is_padding, padding_value
+
+    pad = padding_value(data, padding)
     flat = np.asarray(data, dtype=np.float64).ravel()
+    if pad is not None:
+        flat = flat[~is_padding(flat, pad)]
     lo = flat.min()
     fg = flat[flat > lo]
     if fg.size == 0:  # a constant volume
@@ -300,8 +313,9 @@ def _percentiles(data: np.ndarray, ps) -> np.ndarray:
     return vals
 
 
-def resolve(preset: Preset, data: np.ndarray) -> tuple[transfer.TransferFunction, dict]:
-    """The preset's TF in the data's units, and a record of how it was made (for the scene's comment)."""
+def resolve(preset: Preset, data: np.ndarray, padding=None) -> tuple[transfer.TransferFunction, dict]:
+    """The preset's TF in the data's units, and a record of how it was made (for the scene's comment).
+    ``padding``: the scan's padding range, where its file says it (:attr:`rcq.io.readers.Scan.padding`)."""
     tf = copy.deepcopy(preset.tf)
     info = {"preset": preset.name, "units": preset.units, "source": preset.source}
     if preset.units == "percentile":
@@ -311,7 +325,7 @@ def resolve(preset: Preset, data: np.ndarray) -> tuple[transfer.TransferFunction
             allp = [float(p) for p in tf["range"]] + [float(r[0]) for r in tf["opacity"]]
             order = np.argsort(allp, kind="stable")
             vals = np.empty(len(allp))
-            vals[order] = _percentiles(data, np.array(allp)[order])
+            vals[order] = _percentiles(data, np.array(allp)[order], padding)
             tf["range"] = vals[:2].tolist()
             for r, v in zip(tf["opacity"], vals[2:], strict=True):
                 r[0] = float(v)
@@ -319,7 +333,7 @@ def resolve(preset: Preset, data: np.ndarray) -> tuple[transfer.TransferFunction
             keys = ["points"] if kind == "linear" else ["color", "opacity"]
             for key in keys:
                 ps = [float(r[0]) for r in tf[key]]
-                for r, v in zip(tf[key], _percentiles(data, ps), strict=True):
+                for r, v in zip(tf[key], _percentiles(data, ps, padding), strict=True):
                     r[0] = float(v)
         info["resolved"] = tf
     return transfer.from_json(tf), info

@@ -59,7 +59,7 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
     if not isinstance(scan, Scan):
         scan = read_scan(scan, **(reader or {}))
     p = presets.load(preset, scan.data, scan.padding)
-    tf, info = presets.resolve(p, scan.data)
+    tf, info = presets.resolve(p, scan.data, scan.padding)
     az, el = view_angles(view, azimuth, elevation)
     if res <= 0 or spp <= 0:
         raise OptionError(f"'res' and 'spp' must be positive (got {res}, {spp})")

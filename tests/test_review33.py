@@ -1,0 +1,46 @@
+r"""Review 33: a clinician's or researcher's own CT and MR scans as scanners, PACS and libraries write them
+(DICOM series and multi-frame files, NIfTI, NRRD), read through ``rcq render`` / ``rcq scene`` /
+:mod:`rcq.io.readers`. The test files are built here with SimpleITK, nibabel and pydicom; each test's
+docstring says what the user did, what happened before and what happens now, with the numbers measured."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.test_review30 import _ct, _dicom_series
+
+
+def test_percentile_presets_and_at_data_leave_the_files_padding_out(tmp_path):
+    r"""A CT series padded outside its field of view with -2048 to -2025 (Pixel Padding Value -2048, Pixel
+    Padding Range Limit -2025), rendered with a data-relative preset, ``rcq render ct/ --preset mr-generic``;
+    and one padded with -2000 (Pixel Padding Value -2000) with a ParaView preset stretched over the scan,
+    ``--preset pv.json@data``. Before: the percentiles took the padding voxels above its lowest value for
+    data: the colour map ran from -2046 (not 40) to 1200 and the opacity ramp from -1000 (not 40); '@data'
+    stretched the preset over -2000 to 1200. Now the padding is left out first: the same TF as the same CT
+    without padding (range 40 to 1200, ramp from 40), and '@data' over -1000 to 1200, the range rcq reports."""
+    from rcq.io.readers import read_scan
+    from rcq.scan.render import prepare
+
+    hu = _ct(pad=-2048)
+    out = hu == -2048
+    hu[out] = -2048 + np.random.default_rng(0).integers(0, 24, size=int(out.sum()))
+    scan = read_scan(_dicom_series(tmp_path / "range", hu, (("0028|0120", "-2048"), ("0028|0121", "-2025"))))
+    assert scan.padding == (-2048.0, -2025.0)
+    quiet = {"res": 8, "warn": lambda *a, **k: None}
+    padded = prepare(scan, preset="mr-generic", **quiet).info["resolved"]
+    clean = hu.copy()
+    clean[out] = -1000
+    plain = prepare(read_scan(_dicom_series(tmp_path / "plain", clean)), preset="mr-generic", **quiet)
+    np.testing.assert_allclose(padded["range"], plain.info["resolved"]["range"])
+    np.testing.assert_allclose(padded["opacity"], plain.info["resolved"]["opacity"])
+    assert padded["range"][0] == pytest.approx(40.0)
+
+    pv = tmp_path / "pv.json"
+    pv.write_text(json.dumps({"type": "linear", "points": [[0, 0, 0, 0, 0], [1, 1, 1, 1, 1]]}), encoding="utf-8")
+    scan = read_scan(_dicom_series(tmp_path / "pad", _ct(pad=-2000), (("0028|0120", "-2000"),)))
+    points = prepare(scan, preset=f"{pv}@data", **quiet).tf.points
+    assert (float(points[0, 0]), float(points[-1, 0])) == (-1000.0, 1200.0)
+
