@@ -44,3 +44,30 @@ def test_percentile_presets_and_at_data_leave_the_files_padding_out(tmp_path):
     points = prepare(scan, preset=f"{pv}@data", **quiet).tf.points
     assert (float(points[0, 0]), float(points[-1, 0])) == (-1000.0, 1200.0)
 
+
+def test_pixel_padding_of_a_series_whose_rescales_differ_is_found_in_every_slice(tmp_path):
+    r"""A CT series from PACS whose slices carry their own Rescale Intercept (slices 1 to 3 store HU + 1024
+    with intercept -1024, slices 4 to 6 HU with intercept 0) and one Pixel Padding Value, -976 (stored):
+    -2000 HU in the first three slices, -976 HU in the others. ``rcq scene ct/ -o ct.xml``. Before: the
+    padding was taken through the first slice's rescale only: -2000, so the last three slices' padding
+    (-976) passed for data: "10.4% of the voxels hold -2000" and -976 among the voxels the TF warnings and
+    percentiles count. Now every slice's padding is found through its own rescale and set to one value,
+    -2000 (the lowest, below every voxel of data): "20.7% of the voxels hold -2000"."""
+    from rcq.io.readers import read_scan
+    from rcq.scan import check
+    from tests.test_review22 import _set_implicit
+
+    hu = _ct(pad=-2000)
+    stored = np.where(hu == -2000, -976, hu)
+    stored[:3] = np.where(hu[:3] == -2000, -976, hu[:3] + 1024)
+    folder = _dicom_series(tmp_path / "ct", stored.astype(np.int16), (("0028|0120", "-976"),))
+    for k in range(3):
+        path = tmp_path / "ct" / f"s{k}.dcm"
+        path.write_bytes(_set_implicit(path.read_bytes(), b"\x28\x00\x52\x10", b"0 ", b"-1024 "))
+    scan = read_scan(folder)
+    assert scan.padding == (-2000.0, -2000.0)
+    np.testing.assert_array_equal(scan.data == -2000, hu == -2000)
+    np.testing.assert_array_equal(scan.data[hu != -2000], hu[hu != -2000])
+    share = 100 * np.mean(hu == -2000)
+    assert check.range_text(scan.data, scan.padding).startswith(
+        f"values -1000 to 1200; {share:.3g}% of the voxels hold -2000, the scanner's padding"), share

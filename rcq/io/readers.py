@@ -530,13 +530,37 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
             scan = Scan(data=scan.data, spacing=spacing, origin=LPS_TO_RAS @ positions[0], direction=direction,
                         source=scan.source, format=scan.format)
     scan.padding = _pixel_padding(files[0])
+    if scan.padding is not None and _rescales_differ(files, headers):
+        scan.padding = _one_padding(scan, files)
     return scan
 
 
+def _one_padding(scan: Scan, files) -> tuple | None:
+    """A series whose slices' rescales differ (read as float32, each slice through its own Rescale Slope and
+    Intercept): its padding voxels (the stored Pixel Padding Value, to its Range Limit) hold another value in
+    each slice. They are set to one value, the lowest of them (below every other voxel), which is returned as
+    the series' padding (lo, hi); slice k of the data is ``files[k]``, the series reader's order."""
+    ends = [_pixel_padding(f) for f in files]
+    if any(e is None for e in ends) or len(set(ends)) == 1:
+        return ends[0]
+    masks = []
+    for k, (lo, hi) in enumerate(ends):  # as float32 holds them: GDCM's rescale, in double, cast to float32
+        slab = scan.data[k]
+        tol = 1e-6 * max(1.0, abs(lo), abs(hi))
+        masks.append((slab >= np.float32(lo - tol)) & (slab <= np.float32(hi + tol)))
+    value = float(np.float32(min(lo for lo, _ in ends)))
+    rest = [float(scan.data[k][~m].min()) for k, m in enumerate(masks) if not m.all()]
+    if rest and min(rest) <= value:  # below every voxel of data, so that no voxel of data is taken for it
+        value = float(np.float32(min(rest) - max(1.0, 1e-3 * abs(min(rest)))))
+    for k, m in enumerate(masks):
+        scan.data[k][m] = value
+    return value, value
+
+
 def _pixel_padding(file: str) -> tuple | None:
-    """The series' Pixel Padding Value (0028,0120), to its Pixel Padding Range Limit (0028,0121) where given,
-    as (lo, hi) in the read data's units (stored values, as the tags are, through the first slice's Rescale
-    Slope and Intercept, as GDCM's reader applies them); None where the tag is missing or not a number."""
+    """A slice's Pixel Padding Value (0028,0120), to its Pixel Padding Range Limit (0028,0121) where given,
+    as (lo, hi) in the read data's units (stored values, as the tags are, through the slice's Rescale Slope and
+    Intercept, as GDCM's reader applies them); None where the tag is missing or not a number."""
     import SimpleITK as sitk
 
     r = sitk.ImageFileReader()
