@@ -71,3 +71,62 @@ def test_pixel_padding_of_a_series_whose_rescales_differ_is_found_in_every_slice
     share = 100 * np.mean(hu == -2000)
     assert check.range_text(scan.data, scan.padding).startswith(
         f"values -1000 to 1200; {share:.3g}% of the voxels hold -2000, the scanner's padding"), share
+
+
+_PEAK = r"""
+import gc, sys
+import numpy as np
+import SimpleITK  # noqa: F401 (its libraries loaded before the peak is measured)
+from rcq.io.readers import read_scan
+
+def status(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key):
+            return int(line.split()[1]) * 1024
+
+want = np.load(sys.argv[2])
+read_scan(sys.argv[3])  # once on a small scan of the same kind: what a first reading loads
+gc.collect()
+open("/proc/self/clear_refs", "w").write("5")  # the peak (VmHWM) from here
+base = status("VmRSS")
+scan = read_scan(sys.argv[1])
+peak = status("VmHWM") - base
+gc.collect()
+assert np.array_equal(scan.data, want) and scan.data.flags.writeable
+scan.data[0, 0, 0] += 1  # the array owns its voxels: writable, alive after the reader's image is gone
+assert scan.data[0, 0, 0] == want[0, 0, 0] + 1
+print(peak / scan.data.nbytes)
+"""
+
+
+@pytest.mark.parametrize("kind", ["nrrd", "dicom"])
+def test_reading_a_scan_holds_its_voxels_once(tmp_path, kind):
+    r"""A researcher reads a large CT (here 512 x 512 x 60 int16, 30 MiB; theirs 512 x 512 x 1500, 750 MiB)
+    as a NRRD file or a DICOM series, ``rcq render ct.nrrd`` or ``read_scan("ct/")``, on a machine with
+    little memory to spare. Before: SimpleITK's GetArrayFromImage copied ITK's voxels into NumPy's array,
+    both held at once: the reading peaked at 2.00 (NRRD and DICOM) times the scan's size (RSS above what
+    it was before, in a fresh process that had read a small scan once). Now the array is ITK's own buffer
+    (writable, kept alive by the array): 1.00 and 1.01 times. ITK's NIfTI reader itself peaks at twice the
+    size inside sitk.ReadImage (not changed here)."""
+    import os
+    import subprocess
+    import sys
+
+    import SimpleITK as sitk
+
+    if not os.path.exists("/proc/self/clear_refs"):
+        pytest.skip("needs Linux's /proc to measure the peak")
+    data = np.random.default_rng(0).integers(-1000, 2000, size=(60, 512, 512)).astype(np.int16)
+    np.save(tmp_path / "want.npy", data)
+    if kind == "nrrd":
+        path, small = str(tmp_path / "ct.nrrd"), str(tmp_path / "small.nrrd")
+        sitk.WriteImage(sitk.GetImageFromArray(data), path)
+        sitk.WriteImage(sitk.GetImageFromArray(data[:4, :8, :8]), small)
+    else:
+        path, small = _dicom_series(tmp_path / "ct", data), _dicom_series(tmp_path / "small", data[:4, :8, :8])
+    out = subprocess.run([sys.executable, "-c", _PEAK, path, str(tmp_path / "want.npy"), small], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    ratio = float(out.stdout.split()[-1])
+    assert ratio < 1.5, ratio
+

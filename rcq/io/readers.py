@@ -104,13 +104,14 @@ class Scan:
         if not np.all(np.isfinite(self.spacing)) or np.any(self.spacing <= 0):
             raise SceneError(f"scan {self.source!r}: voxel spacing must be positive (got {self.spacing.tolist()})")
         if self.data.dtype.kind in "fc":
-            bad = ~np.isfinite(self.data)
-            if bad.any():  # else the presets' percentiles become NaN and the error names the TF
+            lo, hi = float(np.min(self.data)), float(np.max(self.data))  # NaN where any voxel is: no mask needed
+            bad = False if np.isfinite(lo) and np.isfinite(hi) else ~np.isfinite(self.data)
+            if np.any(bad):  # else the presets' percentiles become NaN and the error names the TF
                 idx = tuple(int(i) for i in np.argwhere(bad)[0][::-1])
                 raise SceneError(f"scan {self.source!r} holds {int(bad.sum())} NaN/Inf values (first at voxel "
                                  f"x,y,z={idx}); clean the data before rendering (e.g. "
                                  "numpy.nan_to_num(data, posinf=0, neginf=0))")
-            if float(np.max(self.data)) > BIGGEST or float(np.min(self.data)) < -BIGGEST:
+            if hi > BIGGEST or lo < -BIGGEST:
                 # float32 (the grid's type) lerps between two voxels by their difference: overflow
                 huge = np.abs(self.data) > BIGGEST
                 idx = tuple(int(i) for i in np.argwhere(huge)[0][::-1])
@@ -174,6 +175,24 @@ def _volume_index(source: str, count: int, volume, shape, fmt: str = "nii") -> i
     return int(volume)
 
 
+class _ItkBuffer:
+    """An ITK image's voxel buffer as NumPy takes it (``__array_interface__``), holding the image, so that the
+    array made of it keeps the buffer alive (SimpleITK's GetArrayViewFromImage does not)."""
+
+    def __init__(self, img):
+        import SimpleITK as sitk
+
+        self.img = img
+        view = sitk.GetArrayViewFromImage(img)  # the image made unique first: the buffer is this image's alone
+        self.__array_interface__ = dict(view.__array_interface__, data=(view.__array_interface__["data"][0], False))
+
+
+def _voxels(img) -> np.ndarray:
+    """The voxels of a SimpleITK image, (z, y, x), without a copy: ITK's own buffer, writable, kept alive by the
+    array. (SimpleITK's GetArrayFromImage copies it: a scan's reading peaked at twice its size.)"""
+    return np.asarray(_ItkBuffer(img))
+
+
 def _from_sitk(img, source: str, fmt: str, volume=None) -> Scan:
     import SimpleITK as sitk
 
@@ -196,7 +215,7 @@ def _from_sitk(img, source: str, fmt: str, volume=None) -> Scan:
         what = "a single 2D image: give the 3D file or series it comes from (for a DICOM slice, its folder)" \
             if img.GetDimension() == 2 else "rcq renders 3D volumes"
         raise SceneError(f"scan {source!r} is {img.GetDimension()}D; {what}")
-    data = sitk.GetArrayFromImage(img)  # (z, y, x)
+    data = _voxels(img)  # (z, y, x)
     direction_lps = np.array(img.GetDirection(), dtype=np.float64).reshape(3, 3)
     origin_lps = np.array(img.GetOrigin(), dtype=np.float64)
     return Scan(data=data, spacing=np.array(img.GetSpacing()), origin=LPS_TO_RAS @ origin_lps,
