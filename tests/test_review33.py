@@ -130,3 +130,125 @@ def test_reading_a_scan_holds_its_voxels_once(tmp_path, kind):
     ratio = float(out.stdout.split()[-1])
     assert ratio < 1.5, ratio
 
+
+def _enhanced(path, stored, spacing=(0.5, 0.6), step=2.0, origin=(-10.0, -20.0, 30.0), orient=(1, 0, 0, 0, 1, 0),
+              rescales=None, positions=None, padding=None):
+    """``stored`` (frames, rows, columns; int16) as one Enhanced CT Image file (pydicom), as scanners and PACS
+    write multi-frame CT: Pixel Measures, Plane Orientation and (where ``rescales`` is None: slope 1,
+    intercept -1024) Pixel Value Transformation in the Shared Functional Groups; each frame's Plane Position
+    (``positions``, LPS mm; default ``origin`` + k ``step`` along the normal) and, where given, its own
+    (slope, intercept) of ``rescales`` in the Per-frame Functional Groups; ``padding``: Pixel Padding Value."""
+    pydicom = pytest.importorskip("pydicom")
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.sequence import Sequence
+    from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+    def item(**elements):
+        ds = Dataset()
+        for key, value in elements.items():
+            setattr(ds, key, value)
+        return Sequence([ds])
+
+    frames, rows, cols = stored.shape
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.2.1"  # Enhanced CT Image Storage
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID, ds.SOPInstanceUID = meta.MediaStorageSOPClassUID, meta.MediaStorageSOPInstanceUID
+    ds.StudyInstanceUID, ds.SeriesInstanceUID = generate_uid(), generate_uid()
+    ds.Modality, ds.PatientName, ds.PatientID = "CT", "Phantom", "1"
+    ds.Rows, ds.Columns, ds.NumberOfFrames = rows, cols, frames
+    ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
+    ds.ImageType = ["ORIGINAL", "PRIMARY", "AXIAL"]
+    if padding is not None:
+        ds.PixelPaddingValue = padding
+    shared = Dataset()
+    shared.PixelMeasuresSequence = item(PixelSpacing=[spacing[1], spacing[0]], SliceThickness=step,
+                                        SpacingBetweenSlices=step)
+    shared.PlaneOrientationSequence = item(ImageOrientationPatient=list(orient))
+    if rescales is None:
+        shared.PixelValueTransformationSequence = item(RescaleIntercept=-1024, RescaleSlope=1, RescaleType="HU")
+    ds.SharedFunctionalGroupsSequence = Sequence([shared])
+    normal = np.cross(orient[:3], orient[3:])
+    per = []
+    for k in range(frames):
+        frame = Dataset()
+        at = positions[k] if positions is not None else np.add(origin, k * step * normal)
+        frame.PlanePositionSequence = item(ImagePositionPatient=[float(v) for v in at])
+        frame.FrameContentSequence = item(InStackPositionNumber=k + 1, StackID="1")
+        if rescales is not None:
+            frame.PixelValueTransformationSequence = item(RescaleSlope=rescales[k][0], RescaleIntercept=rescales[k][1],
+                                                          RescaleType="HU")
+        per.append(frame)
+    ds.PerFrameFunctionalGroupsSequence = Sequence(per)
+    ds.PixelData = stored.astype("<i2").tobytes()
+    ds.save_as(str(path), enforce_file_format=True)
+    assert pydicom.dcmread(str(path)).NumberOfFrames == frames
+    return str(path)
+
+
+def test_an_enhanced_multiframe_ct_is_placed_and_rescaled_frame_by_frame(tmp_path):
+    r"""A CT exported from a modern scanner or PACS as one Enhanced CT file (5 frames of 6 x 7, per-frame
+    functional groups), ``rcq render ct.dcm -o ct.png``. Its geometry (an oblique stack, 0.5 x 0.6 x 2 mm,
+    first frame at LPS (-10, -20, 30)) and a shared rescale (intercept -1024) were read right before and
+    still are. Before: (1) frames with their own Rescale Slope (1, 1, 2, 2, 2; intercept -1024) were all
+    read through the first frame's: -160, 260, 680 where the files say 704, 1544, 2384; (2) the Pixel
+    Padding Value (-976 stored, -2000 HU) was taken as -976, not through the functional groups' rescale, so
+    the padding passed for data. Now each frame is read through its own rescale (float32), and the padding
+    is -2000."""
+    from rcq.io.readers import read_scan
+
+    hu = (np.arange(5 * 6 * 7).reshape(5, 6, 7) * 10 - 1000).astype(np.int16)
+    o = (1, 0, 0, 0, np.cos(0.3), -np.sin(0.3))
+    scan = read_scan(_enhanced(tmp_path / "oblique.dcm", hu + 1024, orient=o))
+    np.testing.assert_array_equal(scan.data, hu)
+    np.testing.assert_allclose(scan.spacing, [0.5, 0.6, 2.0])
+    np.testing.assert_allclose(scan.origin, [10, 20, 30])
+    lps = np.column_stack([o[:3], o[3:], np.cross(o[:3], o[3:])])
+    np.testing.assert_allclose(scan.direction, np.diag([-1, -1, 1]) @ lps, atol=1e-6)
+
+    (tmp_path / "b").mkdir()
+    rescales = [(1.0, -1024.0)] * 2 + [(2.0, -1024.0)] * 3
+    scan = read_scan(_enhanced(tmp_path / "b" / "ct.dcm", hu + 1024, rescales=rescales))
+    want = np.array([(hu[k] + 1024) * s + i for k, (s, i) in enumerate(rescales)])
+    np.testing.assert_allclose(scan.data, want)
+    assert scan.data[:, 0, 0].tolist() == [-1000, -580, 704, 1544, 2384]
+
+    (tmp_path / "c").mkdir()
+    ct = np.full((5, 6, 7), -1000, np.int16)
+    ct[:, :, :2], ct[:, 3, 4] = -2000, 500
+    scan = read_scan(_enhanced(tmp_path / "c" / "ct.dcm", ct + 1024, padding=-976))
+    assert scan.padding == (-2000.0, -2000.0) and int(scan.data.min()) == -2000
+
+
+def test_an_enhanced_multiframe_ct_with_a_frame_missing_or_a_gantry_tilt(tmp_path):
+    r"""Two Enhanced CT files whose frames' Plane Positions say more than the shared Pixel Measures:
+    one with a frame missing (positions 0, 2, 4, 8, 10 mm), one acquired with a gantry tilt (each frame
+    moved 0.5 mm along y as it steps 2 mm along z). ``rcq render ct.dcm``. Before: the first was read with
+    1 mm voxels at the origin (GDCM dropped the whole geometry, silently: spacing 1, 1, 1 where the file
+    says 0.5, 0.6, 2); the second as an upright stack, its last frame placed at RAS (0, 0, 8) instead of
+    (0, -2, 8). Now the first is refused, naming the frames and the gap (as a series with a slice missing
+    is), as is a file of two phases (6 frames at 3 positions: before, stacked as one volume of 6), and the
+    second is a sheared grid (slice axis 2.06 mm along the frames' step) that puts every frame where the
+    file says."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    ct = np.full((5, 6, 7), 24, np.int16)
+    gap = [(0.0, 0.0, z) for z in (0.0, 2.0, 4.0, 8.0, 10.0)]
+    with pytest.raises(SceneError, match=r"5 frames are not evenly spaced \(2 mm apart, but 4 mm between frames 3 "
+                                         r"and 4\): a frame missing"):
+        read_scan(_enhanced(tmp_path / "gap.dcm", ct, positions=gap))
+    (tmp_path / "4d").mkdir()  # two phases of a cardiac CT in one file: frames at the same positions
+    with pytest.raises(SceneError, match=r"its 6 frames lie at 3 positions \(several volumes in one file"):
+        read_scan(_enhanced(tmp_path / "4d" / "ct.dcm", np.concatenate([ct[:3], ct[:3]]),
+                            positions=[(0.0, 0.0, z) for z in (0, 2, 4, 0, 2, 4)]))
+    (tmp_path / "t").mkdir()
+    tilt = [(0.0, 0.5 * k, 2.0 * k) for k in range(5)]
+    scan = read_scan(_enhanced(tmp_path / "t" / "tilt.dcm", ct, positions=tilt))
+    np.testing.assert_allclose(scan.spacing, [0.5, 0.6, np.hypot(0.5, 2.0)])
+    for k, at in enumerate(tilt):
+        np.testing.assert_allclose((scan.affine @ [0, 0, k, 1])[:3], [-at[0], -at[1], at[2]], atol=1e-9)

@@ -24,7 +24,9 @@ a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       sorted by position; rescale applied)
 ``.dcm``, ``.ima``    one slice of a DICOM series: the series in its folder
                       that holds it (also a file without a known extension
-                      whose content is DICOM: a PACS export's ``IM0001``)
+                      whose content is DICOM: a PACS export's ``IM0001``), or
+                      one enhanced multi-frame file (Enhanced CT, MR, PET:
+                      each frame placed and rescaled by its functional groups)
 ``.npy``              NumPy, indexed ``[x, y, z]`` like nibabel's arrays;
                       ``spacing`` (default 1 mm), origin 0, axes along RAS
 ``.vol``              Mitsuba's grid (channel 0); ``spacing`` as for ``.npy``
@@ -548,18 +550,149 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
             direction[:, 2] = step / spacing[2]
             scan = Scan(data=scan.data, spacing=spacing, origin=LPS_TO_RAS @ positions[0], direction=direction,
                         source=scan.source, format=scan.format)
+    groups = _functional_groups(files[0]) if len(files) == 1 and scan.shape_xyz[2] > 1 else None
+    if groups is not None:  # one multi-frame file (Enhanced CT, MR, PET): each frame's own rescale and place
+        scan = _frame_geometry(scan, groups, files[0])
+        frames = _frame_rescales(groups, scan.shape_xyz[2])
+        if frames is not None:
+            scan = _per_frame_rescale(scan, frames)
+            scan.padding = _one_padding(scan, [_pixel_padding(files[0], r) for r in frames])
+            return scan
     scan.padding = _pixel_padding(files[0])
     if scan.padding is not None and _rescales_differ(files, headers):
-        scan.padding = _one_padding(scan, files)
+        scan.padding = _one_padding(scan, [_pixel_padding(f) for f in files])
     return scan
 
 
-def _one_padding(scan: Scan, files) -> tuple | None:
+def _functional_groups(file: str) -> dict | None:
+    """The elements of an enhanced multi-frame DICOM file's functional groups (Enhanced CT, MR, PET: the
+    Shared (5200,9229) and Per-frame (5200,9230) Functional Groups Sequences) that place and rescale its
+    frames, read from the file's bytes (explicit or implicit VR little endian): ``{"shared": {name: [values,
+    ...]}, "per": {name: [values, ...]}}``, each element's values in file order (the per-frame ones one per
+    frame, in frame order), for Rescale Intercept and Slope, Image Position and Orientation (Patient) and
+    Pixel Spacing; None where the file has no functional groups. (GDCM reads them, but applies the first
+    frame's rescale to every frame, and drops the geometry where the frames are not evenly spaced.)"""
+    try:
+        with open(file, "rb") as fh:
+            head = fh.read(132)
+            if head[128:132] != b"DICM":
+                return None
+            head += fh.read(32 << 20)  # the header and its functional groups lie before the pixel data
+    except OSError:
+        return None
+    syntax = transfer_syntax(file)
+    if syntax in ("1.2.840.10008.1.2.2", "1.2.840.10008.1.2.1.99"):  # big endian, deflated: not read here
+        return None
+    end = head.find(b"\xe0\x7f\x10\x00")  # Pixel Data (7FE0,0010)
+    head = head[:end] if end > 0 else head
+    shared, per = head.find(b"\x00\x52\x29\x92"), head.find(b"\x00\x52\x30\x92")  # (5200,9229), (5200,9230)
+    if per < 0 and shared < 0:
+        return None
+    implicit = syntax == "1.2.840.10008.1.2"
+    tags = {"intercept": b"\x28\x00\x52\x10", "slope": b"\x28\x00\x53\x10", "position": b"\x20\x00\x32\x00",
+            "orientation": b"\x20\x00\x37\x00", "pixel_spacing": b"\x28\x00\x30\x00"}
+
+    def values(tag: bytes, region: bytes) -> list:
+        out = []
+        for m in re.finditer(re.escape(tag) + (b"(....)" if implicit else b"DS(..)"), region, re.S):
+            n = int.from_bytes(m.group(1), "little")
+            if n > 256:
+                continue
+            try:
+                v = [float(x) for x in region[m.end():m.end() + n].strip(b" \x00").split(b"\\")]
+            except ValueError:
+                continue
+            if all(np.isfinite(v)):
+                out.append(v)
+        return out
+
+    regions = {"shared": head[shared:per] if 0 <= shared < per else head[shared:] if shared >= 0 else b"",
+               "per": head[per:shared] if 0 <= per < shared else head[per:] if per >= 0 else b""}
+    return {where: {name: values(tag, region) for name, tag in tags.items()} for where, region in regions.items()}
+
+
+def _frame_values(groups: dict, name: str, frames: int) -> list | None:
+    """Each frame's values of element ``name`` in :func:`_functional_groups`' ``groups``: the per-frame ones
+    where there is one a frame, else the shared one for every frame; None where neither."""
+    per, shared = groups["per"][name], groups["shared"][name]
+    if len(per) == frames:
+        return per
+    if len(shared) == 1 and not per:
+        return shared * frames
+    return None
+
+
+def _frame_rescales(groups: dict, frames: int) -> list | None:
+    """The (Rescale Slope, Rescale Intercept) of each frame (:func:`_functional_groups`), None where not one
+    of each a frame."""
+    slopes, intercepts = _frame_values(groups, "slope", frames), _frame_values(groups, "intercept", frames)
+    if slopes is None or intercepts is None:
+        return None
+    pairs = [(sl[0], i[0]) for sl, i in zip(slopes, intercepts, strict=True)]
+    return pairs if all(sl != 0 for sl, _ in pairs) else None
+
+
+def _frame_geometry(scan: Scan, groups: dict, file: str) -> Scan:
+    """A multi-frame file's geometry from its frames' own positions (:func:`_functional_groups`), as a series'
+    (:func:`_check_slice_spacing`): frames not evenly spaced refused (GDCM then drops the geometry, silently:
+    1 mm voxels at the origin), and a gantry tilt (each frame moved within its plane) kept as a sheared grid.
+    ``scan`` unchanged where the positions or the orientation are not one a frame."""
+    frames = scan.shape_xyz[2]
+    pos, orient = _frame_values(groups, "position", frames), _frame_values(groups, "orientation", frames)
+    spacing = _frame_values(groups, "pixel_spacing", frames)
+    if pos is None or orient is None or spacing is None or any(len(p) != 3 for p in pos) \
+            or len(orient[0]) != 6 or len(spacing[0]) != 2 or min(spacing[0]) <= 0:
+        return scan
+    if any(np.abs(np.subtract(o, orient[0])).max() > 1e-3 for o in orient):
+        raise SceneError(f"DICOM file {file!r}: its {frames} frames are not all of one orientation (several "
+                         "stacks in one file: a localizer, or several orientations); rcq renders one volume: "
+                         "export one stack (one orientation) as its own file or series")
+    pos = np.array(pos, dtype=np.float64)
+    row, col = np.array(orient[0][:3]), np.array(orient[0][3:])
+    normal = np.cross(row, col)
+    along = pos @ normal
+    steps = np.abs(np.diff(along))
+    places = len(np.unique(np.round(along, 3)))
+    if places < frames:
+        raise SceneError(f"DICOM file {file!r}: its {frames} frames lie at {places} positions (several volumes "
+                         "in one file: phases or time points, or frames repeated); rcq renders one volume: "
+                         "export one of them as its own file or series")
+    worst = int(np.argmax(steps))
+    if steps[worst] > 1.01 * steps.min() or np.any(np.diff(along) * (along[-1] - along[0]) < 0):
+        raise SceneError(f"DICOM file {file!r}: its {frames} frames are not evenly spaced ({steps.min():.4g} mm "
+                         f"apart, but {steps[worst]:.4g} mm between frames {worst + 1} and {worst + 2}): a frame "
+                         "missing, or frames out of order; stacked evenly, every frame beyond would be "
+                         "misplaced. Resample it to even spacing first")
+    step = (pos[-1] - pos[0]) / (frames - 1)
+    direction = LPS_TO_RAS @ np.column_stack([row, col, step / np.linalg.norm(step)])
+    sp = np.array([spacing[0][1], spacing[0][0], np.linalg.norm(step)])  # Pixel Spacing: rows' (y), columns' (x)
+    origin = LPS_TO_RAS @ pos[0]
+    if np.allclose(sp, scan.spacing, rtol=1e-5) and np.allclose(direction, scan.direction, atol=1e-5) \
+            and np.allclose(origin, scan.origin, rtol=0, atol=1e-4 * float(sp.min())):
+        return scan
+    return Scan(data=scan.data, spacing=sp, origin=origin, direction=direction, source=scan.source,
+                format=scan.format)
+
+
+def _per_frame_rescale(scan: Scan, frames: list) -> Scan:
+    """``scan`` (one multi-frame file, every frame read through the first frame's rescale, as GDCM reads it)
+    with each frame through its own (slope, intercept) of ``frames``: float32 where they differ."""
+    if len(set(frames)) == 1:
+        return scan
+    s0, i0 = frames[0]
+    out = np.empty(scan.data.shape, np.float32)
+    for k, (slope, intercept) in enumerate(frames):  # the stored values back (integers), then this frame's
+        stored = np.rint((scan.data[k].astype(np.float64) - i0) / s0)
+        out[k] = stored * slope + intercept
+    return Scan(data=out, spacing=scan.spacing, origin=scan.origin, direction=scan.direction, source=scan.source,
+                format=scan.format)
+
+
+def _one_padding(scan: Scan, ends: list) -> tuple | None:
     """A series whose slices' rescales differ (read as float32, each slice through its own Rescale Slope and
     Intercept): its padding voxels (the stored Pixel Padding Value, to its Range Limit) hold another value in
-    each slice. They are set to one value, the lowest of them (below every other voxel), which is returned as
-    the series' padding (lo, hi); slice k of the data is ``files[k]``, the series reader's order."""
-    ends = [_pixel_padding(f) for f in files]
+    each slice, ``ends[k]`` (lo, hi) in slice k (the series reader's order). They are set to one value, the
+    lowest of them (below every other voxel), which is returned as the series' padding (lo, hi)."""
     if any(e is None for e in ends) or len(set(ends)) == 1:
         return ends[0]
     masks = []
@@ -576,10 +709,11 @@ def _one_padding(scan: Scan, files) -> tuple | None:
     return value, value
 
 
-def _pixel_padding(file: str) -> tuple | None:
+def _pixel_padding(file: str, rescale: tuple | None = None) -> tuple | None:
     """A slice's Pixel Padding Value (0028,0120), to its Pixel Padding Range Limit (0028,0121) where given,
     as (lo, hi) in the read data's units (stored values, as the tags are, through the slice's Rescale Slope and
-    Intercept, as GDCM's reader applies them); None where the tag is missing or not a number."""
+    Intercept, as GDCM's reader applies them; ``rescale``: (slope, intercept) instead, a frame's of a
+    multi-frame file); None where the tag is missing or not a number."""
     import SimpleITK as sitk
 
     r = sitk.ImageFileReader()
@@ -602,7 +736,7 @@ def _pixel_padding(file: str) -> tuple | None:
     if pad is None:
         return None
     limit = number("0028|0121", pad)
-    slope, intercept = number("0028|1053", 1.0), number("0028|1052", 0.0)
+    slope, intercept = rescale or (number("0028|1053", 1.0), number("0028|1052", 0.0))
     ends = sorted((pad * slope + intercept, limit * slope + intercept))
     return float(ends[0]), float(ends[1])
 
