@@ -252,3 +252,71 @@ def test_an_enhanced_multiframe_ct_with_a_frame_missing_or_a_gantry_tilt(tmp_pat
     np.testing.assert_allclose(scan.spacing, [0.5, 0.6, np.hypot(0.5, 2.0)])
     for k, at in enumerate(tilt):
         np.testing.assert_allclose((scan.affine @ [0, 0, k, 1])[:3], [-at[0], -at[1], at[2]], atol=1e-9)
+
+
+def _slice(path, pixels, z, series, study, k, spacing=(0.5, 0.5)):
+    """One CT slice (pydicom, explicit VR little endian) at LPS (0, 0, ``z``), axial, of ``series``."""
+    pytest.importorskip("pydicom")
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID, meta.MediaStorageSOPInstanceUID = "1.2.840.10008.5.1.4.1.1.2", generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID, ds.SOPInstanceUID = meta.MediaStorageSOPClassUID, meta.MediaStorageSOPInstanceUID
+    ds.StudyInstanceUID, ds.SeriesInstanceUID, ds.Modality, ds.PatientName, ds.PatientID = study, series, "CT", "P", "1"
+    ds.InstanceNumber, ds.ImagePositionPatient, ds.ImageOrientationPatient = k + 1, [0, 0, z], [1, 0, 0, 0, 1, 0]
+    ds.PixelSpacing, ds.SliceThickness, (ds.Rows, ds.Columns) = list(spacing), 2, pixels.shape
+    ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
+    ds.RescaleSlope, ds.RescaleIntercept = 1, 0
+    ds.PixelData = pixels.astype("<i2").tobytes()
+    ds.save_as(str(path), enforce_file_format=True)
+
+
+def test_two_series_under_one_series_uid_are_told_apart_by_their_grid(tmp_path):
+    r"""A PACS export where a derived series (a 10 x 10 reformat, 3 slices) was saved under the original's
+    Series Instance UID beside it (8 x 8, 4 slices), and another folder where one slice has another size
+    (8 x 6) or pixel spacing (0.7 mm, not 0.5). ``rcq render folder/``. Before: the first was refused as
+    "its 7 slices are not evenly spaced (0.5 mm apart, but 1.5 mm ...): a slice missing" (the wrong cause),
+    the odd-sized slice gave ITK's "ImageIO returns IO region that does not fully contain the requested
+    region", and the slice of 0.7 mm was stacked silently at 0.5 mm. Now the slices are grouped by grid
+    (rows, columns, pixel spacing): the grid most slices share is read, with a warning naming the others
+    ("left out 3 of 10x10 pixels at 0.5 x 0.5 mm (e.g. b0.dcm); to read those, give one of their files"),
+    and giving one of the others' files reads theirs; a lone odd slice is named, then the gap it leaves
+    refused as a slice missing."""
+    pytest.importorskip("pydicom")
+    from pydicom.uid import generate_uid
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    folder = tmp_path / "two"
+    folder.mkdir()
+    series, study = generate_uid(), generate_uid()
+    for k in range(4):
+        _slice(folder / f"a{k}.dcm", np.full((8, 8), k, np.int16), 2.0 * k, series, study, k)
+    for k in range(3):
+        _slice(folder / f"b{k}.dcm", np.full((10, 10), 10 + k, np.int16), 2.0 * k + 0.5, series, study, k)
+    with pytest.warns(UserWarning, match=r"read the 4 of 8x8 pixels at 0.5 x 0.5 mm \(e.g. a0.dcm\), left out 3 of "
+                                         r"10x10 pixels at 0.5 x 0.5 mm \(e.g. b0.dcm\)"):
+        scan = read_scan(str(folder))
+    assert scan.shape_xyz == (8, 8, 4) and scan.data[:, 0, 0].tolist() == [0, 1, 2, 3]
+    with pytest.warns(UserWarning, match=r"read the 3 of 10x10"):
+        scan = read_scan(str(folder / "b1.dcm"))
+    assert scan.shape_xyz == (10, 10, 3) and scan.data[:, 0, 0].tolist() == [10, 11, 12]
+    np.testing.assert_allclose(scan.origin, [0, 0, 0.5])
+
+    for name, shape, spacing in (("size", (6, 8), (0.5, 0.5)), ("spacing", (8, 8), (0.7, 0.7))):
+        folder = tmp_path / name
+        folder.mkdir()
+        series = generate_uid()
+        for k in range(4):
+            odd = k == 2
+            _slice(folder / f"{k}.dcm", np.full(shape if odd else (8, 8), k, np.int16), 2.0 * k, series, study, k,
+                   spacing if odd else (0.5, 0.5))
+        with pytest.warns(UserWarning, match=r"left out 1 of .* \(e.g. 2.dcm\)"), \
+                pytest.raises(SceneError, match=r"not evenly spaced .*a slice missing"):
+            read_scan(str(folder))

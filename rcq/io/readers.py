@@ -524,6 +524,7 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
     files = reader.GetGDCMSeriesFileNames(folder, series[0])
     headers = _slice_headers(files) if len(files) >= 2 else None
     files = _one_orientation(folder, files, headers)
+    files = _one_grid(folder, files, member, headers)
     files = _one_volume(folder, files, member, volume, headers)
     positions = _check_slice_spacing(folder, files, headers)
     reader.SetFileNames(files)
@@ -860,8 +861,55 @@ _TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trig
               ("0020|0013", "Instance Number"))
 
 
-#: the tags :func:`_slice_headers` keeps: those of :data:`_TIME_TAGS`, Rescale Intercept and Rescale Slope
-_HEADER_TAGS = tuple(t for t, _ in _TIME_TAGS) + ("0028|1052", "0028|1053")
+#: the tags :func:`_slice_headers` keeps: those of :data:`_TIME_TAGS`, Rescale Intercept and Rescale Slope,
+#: Rows, Columns and Pixel Spacing
+_HEADER_TAGS = tuple(t for t, _ in _TIME_TAGS) + ("0028|1052", "0028|1053", "0028|0010", "0028|0011", "0028|0030")
+
+
+def _one_grid(folder: str, files, member: str | None, headers: dict | None):
+    """The files of one slice grid (Rows, Columns, Pixel Spacing): two series filed under one Series Instance
+    UID (a reformat or a derived series saved with the original's), or a slice of another size, which ITK's
+    series reader refuses with "ImageIO returns IO region that does not fully contain the requested region"
+    or stacks at the first slice's pixel spacing. The grid of ``member`` where given, else the one most
+    slices share, with a warning naming the others; refused where no grid is shared by two slices."""
+    import warnings
+
+    if not headers:
+        return files
+
+    def grid(f):
+        tags = headers[f][2]
+        try:
+            spacing = tuple(round(float(v), 4) for v in tags.get("0028|0030", "").split("\\"))
+        except ValueError:
+            spacing = ()
+        return tags.get("0028|0010", "").strip(), tags.get("0028|0011", "").strip(), spacing
+
+    groups = {}
+    for f in files:
+        groups.setdefault(grid(f), []).append(f)
+    if len(groups) == 1:
+        return files
+
+    def label(g):
+        rows, cols, spacing = g
+        at = " x ".join(f"{v:g}" for v in spacing[::-1]) + " mm" if spacing else "no pixel spacing"
+        fs = groups[g]
+        return f"{len(fs)} of {cols}x{rows} pixels at {at} (e.g. {os.path.basename(fs[0])})"
+
+    mine = os.path.realpath(member) if member is not None else None
+    chosen = next((g for g, fs in groups.items() if mine in map(os.path.realpath, fs)), None) if mine else None
+    if chosen is None:
+        chosen = max(groups, key=lambda g: len(groups[g]))
+        if len(groups[chosen]) < 2:
+            raise SceneError(f"DICOM series in {folder!r}: its {len(files)} slices are not of one grid (rows, "
+                             f"columns, pixel spacing): {'; '.join(label(g) for g in groups)}; rcq stacks the "
+                             "slices of one grid: keep one series' slices in the folder")
+    others = "; ".join(label(g) for g in groups if g != chosen)
+    warnings.warn(f"DICOM series in {folder!r}: its slices are not all of one grid (two series under one Series "
+                  f"Instance UID, or a slice of another size): read the {label(chosen)}, left out {others}; to "
+                  "read those, give one of their files", stacklevel=4)
+    return groups[chosen]
 
 
 def _one_orientation(folder: str, files, headers: dict | None):
