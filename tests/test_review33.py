@@ -320,3 +320,28 @@ def test_two_series_under_one_series_uid_are_told_apart_by_their_grid(tmp_path):
         with pytest.warns(UserWarning, match=r"left out 1 of .* \(e.g. 2.dcm\)"), \
                 pytest.raises(SceneError, match=r"not evenly spaced .*a slice missing"):
             read_scan(str(folder))
+
+
+def test_a_nifti_whose_sform_and_qform_differ_reads_without_itks_warnings(tmp_path, capfd):
+    r"""A researcher's NIfTI after a registration (FSL's flirt, ANTs) wrote a new sform (code 2, aligned:
+    the axes swapped, 0.6 x 0.5 x 2 mm) beside the scanner's qform (0.5 x 0.6 x 2 mm): ``rcq render
+    reg.nii.gz``. rcq places it by the sform, as nibabel, FSL and SPM do. Before: ITK's NIfTI reader also
+    printed, twice, a 3-line "WARNING: In .../itkNiftiImageIO.cxx, line 2008 NiftiImageIO (0x...): ... has
+    unexpected scales in sform" on stderr, about the geometry rcq does not take from it. Now nothing is
+    printed; the placement is nibabel's, as before."""
+    import nibabel as nib
+
+    from rcq.io.readers import read_scan
+
+    arr = np.arange(4 * 5 * 6, dtype=np.int16).reshape(4, 5, 6)
+    img = nib.Nifti1Image(arr, None)
+    img.set_qform(np.diag([0.5, 0.6, 2.0, 1.0]), code=1)
+    sform = np.array([[0, -0.5, 0, 5], [0.6, 0, 0, 6], [0, 0, 2, 7], [0, 0, 0, 1.0]])
+    img.set_sform(sform, code=2)
+    nib.save(img, str(tmp_path / "reg.nii.gz"))
+    capfd.readouterr()
+    scan = read_scan(str(tmp_path / "reg.nii.gz"))
+    np.testing.assert_allclose(scan.affine, sform)
+    assert scan.data[0, 0, :3].tolist() == [0, 30, 60]
+    err = capfd.readouterr().err
+    assert "WARNING" not in err and "sform" not in err, err

@@ -1245,6 +1245,9 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
 
             check_legacy(path)
         _check_data_file(path)
+        shown = sitk.ProcessObject.GetGlobalWarningDisplay()
+        if low.endswith(NIFTI_EXTENSIONS):  # ITK's multi-line "WARNING: ... has unexpected scales in sform" on
+            sitk.ProcessObject.SetGlobalWarningDisplay(False)  # stderr: rcq places NIfTI by nibabel's affine
         try:
             img = sitk.ReadImage(path)
         except RuntimeError as exc:
@@ -1257,6 +1260,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                                      "and raw files") from None
                 return scan
             raise SceneError(_unreadable(path, said)) from None
+        finally:
+            sitk.ProcessObject.SetGlobalWarningDisplay(shown)
         if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
             _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
         scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS + (".vtk",) if low.endswith(e)).lstrip("."),
