@@ -240,7 +240,7 @@ def test_an_enhanced_multiframe_ct_with_a_frame_missing_or_a_gantry_tilt(tmp_pat
     ct = np.full((5, 6, 7), 24, np.int16)
     gap = [(0.0, 0.0, z) for z in (0.0, 2.0, 4.0, 8.0, 10.0)]
     with pytest.raises(SceneError, match=r"5 frames are not evenly spaced \(2 mm apart, but 4 mm between frames 3 "
-                                         r"and 4\): a frame missing"):
+                                         r"and 4, in position order\): a frame missing"):
         read_scan(_enhanced(tmp_path / "gap.dcm", ct, positions=gap))
     (tmp_path / "4d").mkdir()  # two phases of a cardiac CT in one file: frames at the same positions
     with pytest.raises(SceneError, match=r"its 6 frames lie at 3 positions \(several volumes in one file"):
@@ -345,3 +345,23 @@ def test_a_nifti_whose_sform_and_qform_differ_reads_without_itks_warnings(tmp_pa
     assert scan.data[0, 0, :3].tolist() == [0, 30, 60]
     err = capfd.readouterr().err
     assert "WARNING" not in err and "sform" not in err, err
+
+
+def test_an_enhanced_multiframe_file_with_its_frames_out_of_position_order_is_sorted(tmp_path):
+    r"""An Enhanced CT file whose frames are stored in acquisition order, not position order (frames at z =
+    4, 0, 8, 2, 6 mm; each frame its own rescale, slope 1 to 5), as scanners and PACS that index frames by
+    their Dimension Index write them: ``rcq render ct.dcm``. Before: stacked in file order (GDCM's) with 1 mm
+    voxels (GDCM dropped the geometry: spacing 1, 1, 1 where the file says 0.5, 0.6, 2), the anatomy
+    shuffled along z, every frame through the first frame's rescale: values 600, 0, 1200, 300, 900. Now the
+    frames are sorted by position, each with its own rescale: 0, 200, 600, 1200, 2000 at z = 0, 2, 4, 6, 8."""
+    from rcq.io.readers import read_scan
+
+    stored_at = [2, 0, 4, 1, 3]  # the position (in steps of 2 mm) of each stored frame
+    stored = np.stack([np.full((6, 7), 100 * k, np.int16) for k in stored_at])
+    rescales = [(float(k + 1), 0.0) for k in stored_at]
+    scan = read_scan(_enhanced(tmp_path / "ct.dcm", stored, positions=[(0.0, 0.0, 2.0 * k) for k in stored_at],
+                               rescales=rescales))
+    assert scan.data[:, 0, 0].tolist() == [0, 200, 600, 1200, 2000]
+    np.testing.assert_allclose(scan.spacing, [0.5, 0.6, 2.0])
+    np.testing.assert_allclose(scan.origin, [0, 0, 0])
+    np.testing.assert_allclose(scan.direction, np.diag([-1, -1, 1]), atol=1e-12)

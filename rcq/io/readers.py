@@ -553,10 +553,11 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
                         source=scan.source, format=scan.format)
     groups = _functional_groups(files[0]) if len(files) == 1 and scan.shape_xyz[2] > 1 else None
     if groups is not None:  # one multi-frame file (Enhanced CT, MR, PET): each frame's own rescale and place
-        scan = _frame_geometry(scan, groups, files[0])
+        scan, order = _frame_geometry(scan, groups, files[0])
         frames = _frame_rescales(groups, scan.shape_xyz[2])
         if frames is not None:
-            scan = _per_frame_rescale(scan, frames)
+            applied, frames = frames[0], [frames[k] for k in order]  # GDCM's: the file's first frame's
+            scan = _per_frame_rescale(scan, frames, applied)
             scan.padding = _one_padding(scan, [_pixel_padding(files[0], r) for r in frames])
             return scan
     scan.padding = _pixel_padding(files[0])
@@ -633,17 +634,20 @@ def _frame_rescales(groups: dict, frames: int) -> list | None:
     return pairs if all(sl != 0 for sl, _ in pairs) else None
 
 
-def _frame_geometry(scan: Scan, groups: dict, file: str) -> Scan:
+def _frame_geometry(scan: Scan, groups: dict, file: str) -> tuple[Scan, list]:
     """A multi-frame file's geometry from its frames' own positions (:func:`_functional_groups`), as a series'
-    (:func:`_check_slice_spacing`): frames not evenly spaced refused (GDCM then drops the geometry, silently:
-    1 mm voxels at the origin), and a gantry tilt (each frame moved within its plane) kept as a sheared grid.
-    ``scan`` unchanged where the positions or the orientation are not one a frame."""
+    (:func:`_check_slice_spacing`): frames stored out of position order sorted (GDCM stacks them in file
+    order), frames not evenly spaced refused (GDCM then drops the geometry, silently: 1 mm voxels at the
+    origin), and a gantry tilt (each frame moved within its plane) kept as a sheared grid. Returns the scan
+    and the frames' order (file frame of each slice); ``scan`` unchanged where the positions or the
+    orientation are not one a frame."""
     frames = scan.shape_xyz[2]
+    order = list(range(frames))
     pos, orient = _frame_values(groups, "position", frames), _frame_values(groups, "orientation", frames)
     spacing = _frame_values(groups, "pixel_spacing", frames)
     if pos is None or orient is None or spacing is None or any(len(p) != 3 for p in pos) \
             or len(orient[0]) != 6 or len(spacing[0]) != 2 or min(spacing[0]) <= 0:
-        return scan
+        return scan, order
     if any(np.abs(np.subtract(o, orient[0])).max() > 1e-3 for o in orient):
         raise SceneError(f"DICOM file {file!r}: its {frames} frames are not all of one orientation (several "
                          "stacks in one file: a localizer, or several orientations); rcq renders one volume: "
@@ -658,29 +662,37 @@ def _frame_geometry(scan: Scan, groups: dict, file: str) -> Scan:
         raise SceneError(f"DICOM file {file!r}: its {frames} frames lie at {places} positions (several volumes "
                          "in one file: phases or time points, or frames repeated); rcq renders one volume: "
                          "export one of them as its own file or series")
+    data = scan.data
+    if np.any(np.diff(along) * (along[-1] - along[0]) <= 0):  # not in position order: sorted, as a series is
+        order = [int(k) for k in np.argsort(along, kind="stable")]
+        pos, along, data = pos[order], along[order], scan.data[order]
+        steps = np.abs(np.diff(along))
     worst = int(np.argmax(steps))
-    if steps[worst] > 1.01 * steps.min() or np.any(np.diff(along) * (along[-1] - along[0]) < 0):
+    if steps[worst] > 1.01 * steps.min():
+        which = f"frames {order[worst] + 1} and {order[worst + 1] + 1}"
         raise SceneError(f"DICOM file {file!r}: its {frames} frames are not evenly spaced ({steps.min():.4g} mm "
-                         f"apart, but {steps[worst]:.4g} mm between frames {worst + 1} and {worst + 2}): a frame "
-                         "missing, or frames out of order; stacked evenly, every frame beyond would be "
-                         "misplaced. Resample it to even spacing first")
+                         f"apart, but {steps[worst]:.4g} mm between {which}, in position order): a frame missing; "
+                         "stacked evenly, every frame beyond would be misplaced. Resample it to even spacing "
+                         "first")
     step = (pos[-1] - pos[0]) / (frames - 1)
     direction = LPS_TO_RAS @ np.column_stack([row, col, step / np.linalg.norm(step)])
     sp = np.array([spacing[0][1], spacing[0][0], np.linalg.norm(step)])  # Pixel Spacing: rows' (y), columns' (x)
     origin = LPS_TO_RAS @ pos[0]
-    if np.allclose(sp, scan.spacing, rtol=1e-5) and np.allclose(direction, scan.direction, atol=1e-5) \
+    if data is scan.data and np.allclose(sp, scan.spacing, rtol=1e-5) and np.allclose(direction, scan.direction,
+                                                                                      atol=1e-5) \
             and np.allclose(origin, scan.origin, rtol=0, atol=1e-4 * float(sp.min())):
-        return scan
-    return Scan(data=scan.data, spacing=sp, origin=origin, direction=direction, source=scan.source,
-                format=scan.format)
+        return scan, order
+    return Scan(data=data, spacing=sp, origin=origin, direction=direction, source=scan.source,
+                format=scan.format), order
 
 
-def _per_frame_rescale(scan: Scan, frames: list) -> Scan:
-    """``scan`` (one multi-frame file, every frame read through the first frame's rescale, as GDCM reads it)
-    with each frame through its own (slope, intercept) of ``frames``: float32 where they differ."""
-    if len(set(frames)) == 1:
+def _per_frame_rescale(scan: Scan, frames: list, applied: tuple) -> Scan:
+    """``scan`` (one multi-frame file, every frame read through the ``applied`` (slope, intercept): the file's
+    first frame's, as GDCM reads it) with each frame through its own (slope, intercept) of ``frames``:
+    float32 where they differ."""
+    if all(f == applied for f in frames):
         return scan
-    s0, i0 = frames[0]
+    s0, i0 = applied
     out = np.empty(scan.data.shape, np.float32)
     for k, (slope, intercept) in enumerate(frames):  # the stored values back (integers), then this frame's
         stored = np.rint((scan.data[k].astype(np.float64) - i0) / s0)
