@@ -365,3 +365,35 @@ def test_an_enhanced_multiframe_file_with_its_frames_out_of_position_order_is_so
     np.testing.assert_allclose(scan.spacing, [0.5, 0.6, 2.0])
     np.testing.assert_allclose(scan.origin, [0, 0, 0])
     np.testing.assert_allclose(scan.direction, np.diag([-1, -1, 1]), atol=1e-12)
+
+
+def test_a_series_whose_positions_are_rounded_in_its_headers_is_read(tmp_path, capfd):
+    r"""A thin-slice CT (40 slices 0.625 mm apart) whose Image Position (Patient) was written rounded to 0.01
+    mm (an anonymiser, a converter, an older scanner): z = 0, 0.62, 1.25, 1.88, ... ``rcq render ct/``.
+    Before: refused as "its 40 slices are not evenly spaced (0.62 mm apart, but 0.63 mm between slices 14
+    and 15 ...): a slice missing or unreadable" (steps within 1 % were required). Now a series is uneven
+    where a position strays from the evenly spaced line by more than a fifth of a step (a slice missing
+    strays by a third of one or more): read at 0.6251 mm, ITK's own "Non uniform sampling" warning not
+    printed; the same series with slice 20 missing is still refused."""
+    pytest.importorskip("pydicom")
+    from pydicom.uid import generate_uid
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    study = generate_uid()
+    for name, skip in (("ct", None), ("gap", 20)):
+        folder = tmp_path / name
+        folder.mkdir()
+        series = generate_uid()
+        for k in range(40):
+            if k != skip:
+                _slice(folder / f"{k:02d}.dcm", np.full((8, 8), k, np.int16), round(0.625 * k, 2), series, study, k)
+    capfd.readouterr()
+    scan = read_scan(str(tmp_path / "ct"))
+    assert scan.shape_xyz == (8, 8, 40) and scan.data[:, 0, 0].tolist() == list(range(40))
+    assert scan.spacing[2] == pytest.approx(24.38 / 39)
+    err = capfd.readouterr().err
+    assert "WARNING" not in err and "uniform" not in err, err
+    with pytest.raises(SceneError, match=r"its 39 slices are not evenly spaced .*a slice missing"):
+        read_scan(str(tmp_path / "gap"))

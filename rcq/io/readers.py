@@ -530,12 +530,17 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
     reader.SetFileNames(files)
     if _rescales_differ(files, headers):
         reader.SetOutputPixelType(sitk.sitkFloat32)  # each slice's own rescale, none truncated
+    # ITK's "Non uniform sampling or missing slices detected" for positions rounded in the headers: the
+    # slices' spacing is checked above (a slice missing refused), so its multi-line warning says nothing more
+    sitk.ProcessObject.SetGlobalWarningDisplay(positions is None and shown)
     try:
         img = reader.Execute()
     except RuntimeError as exc:
         said = " ".join(str(exc).split())
         raise SceneError(f"DICOM series in {folder!r} could not be read by GDCM{_undecodable(folder, files[0])}"
                          f" ({said[said.find('ITK ERROR'):] if 'ITK ERROR' in said else said})") from None
+    finally:
+        sitk.ProcessObject.SetGlobalWarningDisplay(shown)
     scan = _from_sitk(img, folder, "dicom")
     if len(files) == 1 and scan.shape_xyz[2] == 1:
         scan = _one_slice_thickness(scan, files[0])
@@ -668,7 +673,7 @@ def _frame_geometry(scan: Scan, groups: dict, file: str) -> tuple[Scan, list]:
         pos, along, data = pos[order], along[order], scan.data[order]
         steps = np.abs(np.diff(along))
     worst = int(np.argmax(steps))
-    if steps[worst] > 1.01 * steps.min():
+    if _uneven(along):
         which = f"frames {order[worst] + 1} and {order[worst + 1] + 1}"
         raise SceneError(f"DICOM file {file!r}: its {frames} frames are not evenly spaced ({steps.min():.4g} mm "
                          f"apart, but {steps[worst]:.4g} mm between {which}, in position order): a frame missing; "
@@ -1057,6 +1062,18 @@ def _series_label(files) -> str:
     return f"{desc or 'no description'}: {len(files)} slices, e.g. {os.path.basename(files[0])}"
 
 
+def _uneven(along) -> bool:
+    """Whether slice positions ``along`` their normal (mm, in order) stray from even spacing, the line through
+    the first and last (where ITK's series reader stacks them), by more than a fifth of the step: a slice
+    missing strays by a third of a step (3 slices) to half a step or more; positions rounded in the header
+    (0.625 mm slices at 0.62, 1.25, 1.88: steps of 0.62 and 0.63 mm; or to 0.1 mm) by about half the
+    rounding."""
+    along = np.asarray(along, dtype=np.float64)
+    step = (along[-1] - along[0]) / (len(along) - 1)
+    even = along[0] + step * np.arange(len(along))
+    return float(np.abs(along - even).max()) > 0.2 * abs(step)
+
+
 def _check_slice_spacing(folder: str, files, headers: dict | None):
     """Refuse a series whose slices are not evenly spaced along their normal (a slice missing, or unreadable
     and left out by GDCM; two at one position): ITK would stack them evenly at the mean spacing, every slice
@@ -1076,7 +1093,7 @@ def _check_slice_spacing(folder: str, files, headers: dict | None):
         raise SceneError(f"DICOM series in {folder!r}: {where(int(np.argmin(steps)))} lie at the same position: "
                          "a slice repeated (or two series with one ID); remove the copies")
     worst = int(np.argmax(steps))
-    if steps[worst] > 1.01 * steps.min():
+    if _uneven(positions):
         raise SceneError(
             f"DICOM series in {folder!r}: its {len(files)} slices are not evenly spaced ({steps.min():.4g} mm "
             f"apart, but {steps[worst]:.4g} mm between {where(worst)}): a slice missing or unreadable; stacked "
