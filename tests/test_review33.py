@@ -272,6 +272,7 @@ def _slice(path, pixels, z, series, study, k, spacing=(0.5, 0.5)):
     ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
     ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
     ds.RescaleSlope, ds.RescaleIntercept = 1, 0
+    ds.StudyDate, ds.StudyTime, ds.StudyID, ds.AccessionNumber, ds.SeriesNumber = "20261214", "120000", "1", "1", 1
     ds.PixelData = pixels.astype("<i2").tobytes()
     ds.save_as(str(path), enforce_file_format=True)
 
@@ -397,3 +398,32 @@ def test_a_series_whose_positions_are_rounded_in_its_headers_is_read(tmp_path, c
     assert "WARNING" not in err and "uniform" not in err, err
     with pytest.raises(SceneError, match=r"its 39 slices are not evenly spaced .*a slice missing"):
         read_scan(str(tmp_path / "gap"))
+
+
+def test_a_dicomdir_given_as_the_scan_names_the_series_below_it(tmp_path):
+    r"""A clinician copies a patient CD (a DICOMDIR beside PT000000/ST000000/SE000000/IM000000 ..., as
+    pydicom's FileSet and the scanners' CD writers lay it out) and runs ``rcq render cd/DICOMDIR``, the file
+    a CD viewer opens. Before: "scan 'cd/DICOMDIR': not a DICOM file that GDCM can read (no DICOM series in
+    its folder)", wrong (it is DICOM) and no way on. Now: "... is a DICOMDIR, the index of a CD or PACS
+    export, which holds no image; its subfolders hold DICOM files: .../PT000000/ST000000/SE000000 (4
+    files); give one of them (a series' folder)"."""
+    pytest.importorskip("pydicom")
+    from pydicom.fileset import FileSet
+    from pydicom.uid import generate_uid
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    (tmp_path / "export").mkdir()
+    series, study = generate_uid(), generate_uid()
+    fs = FileSet()
+    for k in range(4):
+        path = tmp_path / "export" / f"s{k}.dcm"
+        _slice(path, np.full((8, 8), k, np.int16), 2.0 * k, series, study, k)
+        fs.add(str(path))
+    fs.write(str(tmp_path / "cd"))
+    with pytest.raises(SceneError, match=r"is a DICOMDIR, the index of a CD or PACS export, which holds no image; "
+                                         r"its subfolders hold DICOM files: .*SE000000 \(4 files\)"):
+        read_scan(str(tmp_path / "cd" / "DICOMDIR"))
+    series_folder = next((tmp_path / "cd").rglob("SE000000"))
+    assert read_scan(str(series_folder)).shape_xyz == (8, 8, 4)

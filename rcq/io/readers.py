@@ -502,6 +502,9 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
         series = reader.GetGDCMSeriesIDs(folder)
     finally:
         sitk.ProcessObject.SetGlobalWarningDisplay(shown)
+    if member is not None and _is_dicomdir(member):
+        raise SceneError(f"scan {member!r} is a DICOMDIR, the index of a CD or PACS export, which holds no image"
+                         f"{_dicom_subfolders(folder) or ': give the folder of one series (its files)'}")
     if not series:
         why = _undecodable(folder, member)
         if member is not None:
@@ -832,6 +835,16 @@ def _dicom_subfolders(folder: str, most: int = 5) -> str:
         return ""
     listed = ", ".join(found[:most]) + (f" and {len(found) - most} more" if len(found) > most else "")
     return f"; its subfolders hold DICOM files: {listed}; give one of them (a series' folder)"
+
+
+def _is_dicomdir(path: str) -> bool:
+    """Whether ``path`` is a DICOMDIR (Media Storage Directory Storage, 1.2.840.10008.1.3.10, in its file meta)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1024)
+    except OSError:
+        return False
+    return head[128:132] == b"DICM" and re.search(rb"1\.2\.840\.10008\.1\.3\.10(?![0-9.])", head) is not None
 
 
 def _is_dicom_file(path: str) -> bool:
