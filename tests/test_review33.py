@@ -427,3 +427,53 @@ def test_a_dicomdir_given_as_the_scan_names_the_series_below_it(tmp_path):
         read_scan(str(tmp_path / "cd" / "DICOMDIR"))
     series_folder = next((tmp_path / "cd").rglob("SE000000"))
     assert read_scan(str(series_folder)).shape_xyz == (8, 8, 4)
+
+
+def _vti(path, data, compress: bool):
+    """``data`` (Z, Y, X int16) as a .vti with raw appended data, zlib-compressed in 32 KiB blocks (VTK's
+    vtkZLibDataCompressor, ParaView's default) where ``compress`` says so."""
+    import struct
+    import zlib
+
+    nz, ny, nx = data.shape
+    raw = data.astype("<i2").tobytes()
+    comp = ' compressor="vtkZLibDataCompressor"' if compress else ""
+    head = (f'<?xml version="1.0"?>\n<VTKFile type="ImageData" version="1.0" byte_order="LittleEndian" '
+            f'header_type="UInt32"{comp}>\n<ImageData WholeExtent="0 {nx - 1} 0 {ny - 1} 0 {nz - 1}" Origin="0 0 0" '
+            f'Spacing="0.7 0.7 1">\n<Piece Extent="0 {nx - 1} 0 {ny - 1} 0 {nz - 1}"><PointData Scalars="ct">'
+            '<DataArray type="Int16" Name="ct" format="appended" offset="0"/></PointData></Piece>\n</ImageData>\n'
+            '<AppendedData encoding="raw">\n_').encode()
+    if compress:
+        block = 1 << 15
+        blocks = [zlib.compress(raw[i:i + block], 1) for i in range(0, len(raw), block)]
+        last = len(raw) % block
+        body = struct.pack(f"<{3 + len(blocks)}I", len(blocks), block, last, *map(len, blocks)) + b"".join(blocks)
+    else:
+        body = struct.pack("<I", len(raw)) + raw
+    path.write_bytes(head + body + b"\n</AppendedData>\n</VTKFile>\n")
+    return str(path)
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_reading_a_vti_holds_few_copies_of_its_voxels(tmp_path, compress):
+    r"""A researcher reads a CT saved from ParaView or VTK as .vti (here 512 x 512 x 60 int16, 30 MiB),
+    raw appended or zlib-compressed (ParaView's default), ``rcq render ct.vti``. Before: the reading peaked
+    at 3.0 (raw) and 3.6 (zlib) times the scan's size: the appended bytes copied out of the file's, the
+    inflated blocks joined into a second buffer, then the array cast into a third. Now the appended bytes
+    are a view of the file's, the blocks are inflated into one buffer that becomes the array: 2.0 (the
+    file and the array) and 1.8 (the compressed file and the array)."""
+    import os
+    import subprocess
+    import sys
+
+    if not os.path.exists("/proc/self/clear_refs"):
+        pytest.skip("needs Linux's /proc to measure the peak")
+    data = np.random.default_rng(0).integers(-1000, 2000, size=(60, 512, 512)).astype(np.int16)
+    np.save(tmp_path / "want.npy", data)
+    path = _vti(tmp_path / "ct.vti", data, compress)
+    small = _vti(tmp_path / "small.vti", data[:4, :8, :8], compress)
+    out = subprocess.run([sys.executable, "-c", _PEAK, path, str(tmp_path / "want.npy"), small], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    ratio = float(out.stdout.split()[-1])
+    assert ratio < 2.5, ratio

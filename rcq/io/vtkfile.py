@@ -80,18 +80,20 @@ class _Source:
         n = (3 + nb) * size
         return [int(x) for x in np.frombuffer(take(n), self.hdr)], n
 
-    def _inflate(self, words: list[int], blob: bytes) -> bytes:
+    def _inflate(self, words: list[int], blob) -> bytearray:
+        """The blocks inflated into one buffer, filled block by block (no list of blocks joined: one copy of
+        the data, not two)."""
         nb, block, last = words[:3]
-        out, at = [], 0
-        for k, csize in enumerate(words[3:3 + nb]):
-            want = last if (k == nb - 1 and last) else block
+        sizes = [last if (k == nb - 1 and last) else block for k in range(nb)]
+        out, at, pos = bytearray(sum(sizes)), 0, 0
+        for csize, want in zip(words[3:3 + nb], sizes, strict=False):
             raw = self.decompress(blob[at:at + csize], want)
             if len(raw) != want:
                 raise SceneError(f"scan {self.path!r}: a compressed block inflates to {len(raw)} bytes, its header "
                                  f"says {want}: the file is damaged")
-            out.append(raw)
-            at += csize
-        return b"".join(out)
+            out[pos:pos + want] = raw
+            at, pos = at + csize, pos + want
+        return out
 
     def raw(self, data: bytes, at: int = 0) -> bytes:
         """Binary data (appended raw) from byte ``at``."""
@@ -112,7 +114,7 @@ class _Source:
         return self._inflate(words, decode(start, sum(words[3:])))
 
 
-def _split(path: str) -> tuple[bytes, bytes | None]:
+def _split(path: str) -> tuple[bytes, memoryview | None]:
     """(the XML before any appended data, closed; the appended data after its '_', or None)."""
     with open(path, "rb") as fh:
         blob = fh.read()
@@ -120,7 +122,7 @@ def _split(path: str) -> tuple[bytes, bytes | None]:
     if m is None:
         return blob, None
     return blob[:m.start()] + re.search(rb"<AppendedData[^>]*>", blob[m.start():]).group(0) + \
-        b"</AppendedData></VTKFile>", blob[m.end():]
+        b"</AppendedData></VTKFile>", memoryview(blob)[m.end():]  # a view: the voxels not copied
 
 
 def read_vti(path: str, array: str | None = None):
@@ -231,7 +233,7 @@ def _read_vti(path: str, piece_of: str | None = None, array: str | None = None):
                                  "<AppendedData>: it is truncated")
             at = int(array.get("offset", "0"))
             if root.find("AppendedData").get("encoding", "raw") == "base64":
-                values = np.frombuffer(src.b64(appended.decode("ascii", "replace"), at), dt)
+                values = np.frombuffer(src.b64(bytes(appended).decode("ascii", "replace"), at), dt)
             else:
                 values = np.frombuffer(src.raw(appended, at), dt)
         else:
@@ -242,7 +244,9 @@ def _read_vti(path: str, piece_of: str | None = None, array: str | None = None):
     if values.size != count:
         raise SceneError(f"scan {path!r}: its array {name!r} holds {values.size} values, its extent "
                          f"{extent.tolist()} {count} {'cells' if cells else 'points'}: the file is truncated")
-    data = values.reshape(shape[::-1]).astype(dt.newbyteorder("="))  # x fastest: (Z, Y, X)
+    data = values.reshape(shape[::-1])  # x fastest: (Z, Y, X)
+    if not (data.flags.writeable and data.flags.aligned and dt.isnative):  # else the inflated buffer, as it is
+        data = data.astype(dt.newbyteorder("="))
     if piece_of is not None:
         return {"data": data, "extent": extent, "cells": cells, "name": name, "origin": origin, "spacing": spacing,
                 "direction": direction}
