@@ -101,7 +101,7 @@ print(peak / scan.data.nbytes)
 
 @pytest.mark.parametrize("kind", ["nrrd", "dicom"])
 def test_reading_a_scan_holds_its_voxels_once(tmp_path, kind):
-    r"""A researcher reads a large CT (here 512 x 512 x 60 int16, 30 MiB; theirs 512 x 512 x 1500, 750 MiB)
+    r"""A researcher reads a large CT (here 384 x 384 x 40 int16, 11 MiB; theirs 512 x 512 x 1500, 750 MiB)
     as a NRRD file or a DICOM series, ``rcq render ct.nrrd`` or ``read_scan("ct/")``, on a machine with
     little memory to spare. Before: SimpleITK's GetArrayFromImage copied ITK's voxels into NumPy's array,
     both held at once: the reading peaked at 2.00 (NRRD and DICOM) times the scan's size (RSS above what
@@ -116,7 +116,7 @@ def test_reading_a_scan_holds_its_voxels_once(tmp_path, kind):
 
     if not os.path.exists("/proc/self/clear_refs"):
         pytest.skip("needs Linux's /proc to measure the peak")
-    data = np.random.default_rng(0).integers(-1000, 2000, size=(60, 512, 512)).astype(np.int16)
+    data = np.random.default_rng(0).integers(-1000, 2000, size=(40, 384, 384)).astype(np.int16)
     np.save(tmp_path / "want.npy", data)
     if kind == "nrrd":
         path, small = str(tmp_path / "ct.nrrd"), str(tmp_path / "small.nrrd")
@@ -456,7 +456,7 @@ def _vti(path, data, compress: bool):
 
 @pytest.mark.parametrize("compress", [False, True])
 def test_reading_a_vti_holds_few_copies_of_its_voxels(tmp_path, compress):
-    r"""A researcher reads a CT saved from ParaView or VTK as .vti (here 512 x 512 x 60 int16, 30 MiB),
+    r"""A researcher reads a CT saved from ParaView or VTK as .vti (here 384 x 384 x 40 int16, 11 MiB),
     raw appended or zlib-compressed (ParaView's default), ``rcq render ct.vti``. Before: the reading peaked
     at 3.0 (raw) and 3.6 (zlib) times the scan's size: the appended bytes copied out of the file's, the
     inflated blocks joined into a second buffer, then the array cast into a third. Now the appended bytes
@@ -468,7 +468,7 @@ def test_reading_a_vti_holds_few_copies_of_its_voxels(tmp_path, compress):
 
     if not os.path.exists("/proc/self/clear_refs"):
         pytest.skip("needs Linux's /proc to measure the peak")
-    data = np.random.default_rng(0).integers(-1000, 2000, size=(60, 512, 512)).astype(np.int16)
+    data = np.random.default_rng(0).integers(-1000, 2000, size=(40, 384, 384)).astype(np.int16)
     np.save(tmp_path / "want.npy", data)
     path = _vti(tmp_path / "ct.vti", data, compress)
     small = _vti(tmp_path / "small.vti", data[:4, :8, :8], compress)
