@@ -477,3 +477,57 @@ def test_reading_a_vti_holds_few_copies_of_its_voxels(tmp_path, compress):
     assert out.returncode == 0, out.stderr
     ratio = float(out.stdout.split()[-1])
     assert ratio < 2.5, ratio
+
+
+_RESOLVE_PEAK = r"""
+import sys
+import numpy as np
+from rcq.scan import presets
+
+def status(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key):
+            return int(line.split()[1]) * 1024
+
+data = np.load(sys.argv[1])
+preset = presets.load("mr-generic")
+presets.resolve(preset, data[:4, :8, :8].copy())  # once on a small grid: what a first call loads
+open("/proc/self/clear_refs", "w").write("5")  # the peak (VmHWM) from here
+base = status("VmRSS")
+tf, info = presets.resolve(preset, data)
+peak = status("VmHWM") - base
+flat = data.astype(np.float64).ravel()
+want = np.percentile(flat[flat > flat.min()], [1, 99.5, 50, 99.5])
+got = [*info["resolved"]["range"], *(r[0] for r in info["resolved"]["opacity"])]
+assert np.array_equal(np.array(got)[:3], want[:3]), (got, want)
+print(peak / data.nbytes)
+"""
+
+
+def test_a_percentile_preset_is_resolved_without_a_float64_copy_of_the_scan(tmp_path):
+    r"""An MR researcher renders a large scan (here 384 x 384 x 40 int16, 11 MiB; theirs 512 x 512 x 1500,
+    750 MiB) with the default preset, which for MR is the data-relative ``mr-generic``: ``rcq render
+    t1.nii.gz``. Before: resolving its percentiles made a float64 copy of the grid (4 times an int16 scan's
+    size), a selection of it above the minimum (4 more) and NumPy's partition copy (4 more): the step
+    peaked at 12.0 times the scan's size (12.0 too for the whole prepare on a 512 x 512 x 100 scan). Now
+    the selection and partition are in the data's own type, and the two order statistics per percentile
+    are interpolated in float64 as NumPy's 'linear' method does, bit for bit (checked here against
+    ``np.percentile`` of the float64 voxels): 1.5 times (3.5 for that prepare, its TF check's sample).
+    NumPy's percentile of an int16 array itself would interpolate in int16 (the 50th of -32768 and 32767
+    is 32767.5); this one gives -0.5."""
+    import os
+    import subprocess
+    import sys
+
+    from rcq.scan.presets import _linear_percentiles
+
+    assert _linear_percentiles(np.array([-32768, 32767], np.int16), np.array([50.0]))[0] == -0.5
+    if not os.path.exists("/proc/self/clear_refs"):
+        pytest.skip("needs Linux's /proc to measure the peak")
+    data = np.random.default_rng(0).integers(0, 4000, size=(40, 384, 384)).astype(np.int16)
+    np.save(tmp_path / "t1.npy", data)
+    out = subprocess.run([sys.executable, "-c", _RESOLVE_PEAK, str(tmp_path / "t1.npy")], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    ratio = float(out.stdout.split()[-1])
+    assert ratio < 5, ratio

@@ -273,26 +273,29 @@ def _percentiles(data: np.ndarray, ps, padding=None) -> np.ndarray:
     from rcq.scan.check import is_padding, padding_value
 
     pad = padding_value(data, padding)
-    flat = np.asarray(data, dtype=np.float64).ravel()
+    # in the data's own type, not a float64 copy of the grid (four of an int16 scan's size, and as many again
+    # for each selection): the selections and the partition are copies of the data's size at most
+    flat = np.asarray(data)
+    flat = (flat.view(np.uint8) if flat.dtype == np.bool_ else flat).ravel()
     if pad is not None:
         flat = flat[~is_padding(flat, pad)]
-    lo = flat.min()
+    lo = float(flat.min())
     fg = flat[flat > lo]
     if fg.size == 0:  # a constant volume
-        fg = flat
+        fg = flat.copy()
     ps = np.asarray(ps, dtype=np.float64)
     if np.any(ps < 0) or np.any(ps > 100):
         raise OptionError(f"preset: percentiles must lie in [0, 100] (got {ps.tolist()})")
-    vals = np.percentile(fg, ps)
+    fmin, top = float(fg.min()), float(fg.max())
+    vals = _linear_percentiles(fg, ps)
     # the nudges' scale is the data's own (a data-relative preset must not depend on the units): the
     # foreground's range, a mask's step above its background, 1 for a constant volume
-    span = float(fg.max() - fg.min()) or float(fg.max() - lo) or 1.0
+    span = (top - fmin) or (top - lo) or 1.0
     for i in range(1, len(vals)):  # few distinct values make percentiles equal: keep them increasing
         if ps[i] == ps[i - 1]:
             vals[i] = vals[i - 1]
         elif vals[i] <= vals[i - 1]:  # a step the kernel's float32 comparisons still see
             vals[i] = float(np.nextafter(np.float32(vals[i - 1] + 1e-6 * span), np.float32(np.inf)))
-    top = float(fg.max())
     if vals[-1] > top:  # nudged above every voxel (few distinct values at the top: a mask, a constant volume):
         # the points end at the data's largest value instead, nudged downwards, so the TF's last points (a
         # ramp's top) fall on the data and not beyond it (where no voxel would ever take their opacity).
@@ -300,10 +303,10 @@ def _percentiles(data: np.ndarray, ps, padding=None) -> np.ndarray:
         # mask's background): the interpolated values between them are what the image shows of the top
         # voxels, and a top voxel alone (one bright voxel) reaches the top value only at its centre.
         step = 1e-6 * span
-        under = flat[flat < top]
-        if under.size:  # not a constant volume
+        below = flat < top
+        if below.any():  # not a constant volume
             run = len({float(p) for p, v in zip(ps, vals, strict=True) if v >= top})
-            step = max(step, (top - float(under.max())) / max(run, 1))
+            step = max(step, (top - float(np.max(flat, where=below, initial=flat.min()))) / max(run, 1))
         vals[-1] = top
         for i in range(len(vals) - 2, -1, -1):
             if ps[i] == ps[i + 1]:
@@ -311,6 +314,29 @@ def _percentiles(data: np.ndarray, ps, padding=None) -> np.ndarray:
             elif vals[i] >= vals[i + 1]:
                 vals[i] = float(np.nextafter(np.float32(vals[i + 1] - step), np.float32(-np.inf)))
     return vals
+
+
+def _linear_percentiles(values: np.ndarray, ps: np.ndarray) -> np.ndarray:
+    """``np.percentile(values.astype(np.float64), ps)`` (its 'linear' method, the same float64 arithmetic), of
+    ``values`` in their own type, partitioned in place (a copy the caller owns): NumPy's percentile of an
+    int16 array interpolates in int16 (the 50th of -32768 and 32767 is 32767.5), and a float64 copy of a
+    grid is four times an int16 scan's size."""
+    n = values.size
+    q = np.true_divide(ps, 100)
+    virtual = (n - 1) * q  # NumPy's virtual index for 'linear'
+    prev = np.floor(virtual)
+    nxt = prev + 1
+    gamma = virtual - prev
+    above, below = virtual >= n - 1, virtual < 0
+    prev[above], nxt[above] = n - 1, n - 1
+    prev[below], nxt[below] = 0, 0
+    prev, nxt = prev.astype(np.intp), np.minimum(nxt, n - 1).astype(np.intp)
+    values.partition(np.unique(np.concatenate([prev, nxt])))
+    a, b = values[prev].astype(np.float64), values[nxt].astype(np.float64)
+    diff = b - a  # NumPy's _lerp
+    out = a + diff * gamma
+    np.subtract(b, diff * (1 - gamma), out=out, where=gamma >= 0.5)
+    return out
 
 
 def resolve(preset: Preset, data: np.ndarray, padding=None) -> tuple[transfer.TransferFunction, dict]:
