@@ -531,3 +531,35 @@ def test_a_percentile_preset_is_resolved_without_a_float64_copy_of_the_scan(tmp_
     assert out.returncode == 0, out.stderr
     ratio = float(out.stdout.split()[-1])
     assert ratio < 5, ratio
+
+
+@pytest.mark.parametrize(("signed", "bits", "slope", "intercept"), [(True, 16, 1, 0), (True, 16, 2.5, -10),
+                                                                    (False, 16, 1, -1024), (False, 12, 1, 0)])
+def test_a_monochrome1_series_keeps_its_values(tmp_path, signed, bits, slope, intercept):
+    r"""A PET or NM series (or a CT) stored as MONOCHROME1, "display the lowest value white", as some vendors
+    export them: ``rcq render pet/``. The rescaled values (the Modality LUT) are the physical ones whatever
+    the display. Before: GDCM inverted the stored values before the rescale, so the data came out negated:
+    stored 0, 100, 200 (signed, slope 1) read as -1, -101, -201; unsigned 16-bit with intercept -1024 as
+    64511, 64411, 62511 instead of -1024, -924, 976; 12-bit as 4095 - s. Now each slice's inversion is
+    undone: the values the rescale of the stored values gives."""
+    pydicom = pytest.importorskip("pydicom")
+    from pydicom.uid import generate_uid
+
+    from rcq.io.readers import read_scan
+
+    folder = tmp_path / "pet"
+    folder.mkdir()
+    series, study = generate_uid(), generate_uid()
+    stored = [0, 100, 200, 2000]
+    for k, v in enumerate(stored):
+        path = folder / f"{k}.dcm"
+        _slice(path, np.zeros((8, 8), np.int16), 2.0 * k, series, study, k)
+        ds = pydicom.dcmread(path)
+        ds.PhotometricInterpretation, ds.PixelRepresentation, ds.BitsStored, ds.HighBit = \
+            "MONOCHROME1", int(signed), bits, bits - 1
+        ds.RescaleSlope, ds.RescaleIntercept = slope, intercept
+        ds.PixelData = np.full((8, 8), v, "<i2" if signed else "<u2").tobytes()
+        ds.save_as(path)
+    scan = read_scan(str(folder))
+    np.testing.assert_allclose(scan.data[:, 0, 0], [v * slope + intercept for v in stored])
+    assert np.all(scan.data == scan.data[:, :1, :1])

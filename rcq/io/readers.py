@@ -545,6 +545,7 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
     finally:
         sitk.ProcessObject.SetGlobalWarningDisplay(shown)
     scan = _from_sitk(img, folder, "dicom")
+    _undo_monochrome1(scan, files, headers)
     if len(files) == 1 and scan.shape_xyz[2] == 1:
         scan = _one_slice_thickness(scan, files[0])
     if positions is not None:
@@ -893,7 +894,51 @@ _TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trig
 
 #: the tags :func:`_slice_headers` keeps: those of :data:`_TIME_TAGS`, Rescale Intercept and Rescale Slope,
 #: Rows, Columns and Pixel Spacing
-_HEADER_TAGS = tuple(t for t, _ in _TIME_TAGS) + ("0028|1052", "0028|1053", "0028|0010", "0028|0011", "0028|0030")
+_HEADER_TAGS = tuple(t for t, _ in _TIME_TAGS) + ("0028|1052", "0028|1053", "0028|0010", "0028|0011", "0028|0030",
+                                                  "0028|0004", "0028|0101", "0028|0103")
+
+
+def _undo_monochrome1(scan: Scan, files, headers: dict | None) -> None:
+    """Undo GDCM's inversion of MONOCHROME1 slices (Photometric Interpretation (0028,0004): "display the lowest
+    value white", as some PET, NM and CR series are stored), in place: GDCM inverts the stored values (s to
+    -1 - s for signed ones, 2^BitsStored - 1 - s for unsigned) before the rescale, so a PET's activity and a
+    CT's HU came out negated (0, 100, 200 read as -1, -101, -201); the rescaled values (the Modality LUT)
+    are the physical ones whatever the display. Slice k of the data is ``files[k]``."""
+    def tags_of(f):
+        if headers and f in headers:
+            return headers[f][2]
+        import SimpleITK as sitk
+
+        r = sitk.ImageFileReader()
+        r.SetFileName(f)
+        try:
+            r.ReadImageInformation()
+        except RuntimeError:
+            return {}
+        return {t: r.GetMetaData(t).strip() for t in _HEADER_TAGS if r.HasMetaDataKey(t)}
+
+    def number(tags, tag, default):
+        try:
+            value = float(tags.get(tag, "").split("\\")[0])
+        except ValueError:
+            return default
+        return value if np.isfinite(value) else default
+
+    first = tags_of(files[0])
+    if len(files) == 1 and first.get("0028|0004", "").strip().upper() == "MONOCHROME1" \
+            and _functional_groups(files[0]) is not None:
+        return  # an enhanced multi-frame file (whose IODs require MONOCHROME2): its rescale is its frames'
+    per_slice = len(files) == scan.data.shape[0]
+    for k in range(scan.data.shape[0]):
+        tags = tags_of(files[k]) if per_slice and k else first
+        if tags.get("0028|0004", "").strip().upper() != "MONOCHROME1":
+            continue
+        bits = int(number(tags, "0028|0101", 16))
+        top = -1.0 if number(tags, "0028|0103", 0) == 1 else float(2 ** bits - 1)
+        slope, intercept = number(tags, "0028|1053", 1.0), number(tags, "0028|1052", 0.0)
+        slab = scan.data[k]
+        wide = np.int64 if slab.dtype.kind in "iu" else np.float64
+        slab[...] = (slope * top + 2 * intercept - slab.astype(wide)).astype(slab.dtype)
 
 
 def _one_grid(folder: str, files, member: str | None, headers: dict | None):
