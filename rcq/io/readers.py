@@ -1021,7 +1021,15 @@ def _rescales_differ(files, headers: dict | None) -> bool:
     truncates the others' fractional values (373.7 read as 373) and wraps their negative ones."""
     if not headers:
         return False
-    return len({(headers[f][2].get("0028|1052", ""), headers[f][2].get("0028|1053", "")) for f in files}) > 1
+
+    def value(text: str, default: float):  # as numbers: "1" and "1.0", "-1024" and "-1024.000" are one rescale
+        try:
+            return float(text.split("\\")[0]) if text.strip() else default
+        except ValueError:
+            return text
+
+    return len({(value(headers[f][2].get("0028|1052", ""), 0.0), value(headers[f][2].get("0028|1053", ""), 1.0))
+                for f in files}) > 1
 
 
 def _one_volume(folder: str, files, member: str | None, volume: int | None, headers: dict | None):
