@@ -567,24 +567,25 @@ def test_a_monochrome1_series_keeps_its_values(tmp_path, signed, bits, slope, in
 
 def test_rescales_written_differently_but_equal_keep_the_series_integer(tmp_path):
     r"""A CT series put together from two exports, whose slices write one rescale two ways (Rescale Slope
-    "1" and "1.0", Rescale Intercept "-1024" and "-1024.0"): ``rcq render ct/``. Before: the tags' texts
-    differed, so the series was taken for one with per-slice rescales and read as float32 (twice an int16
-    scan's memory). Now rescales are compared as numbers: read as GDCM reads one rescale (int32 here, as
-    for any series with an intercept of -1024), the same values."""
+    "1" and "1.0", Rescale Intercept "0" and "0.0"; or "-1024" and "-1024.0"): ``rcq render ct/``. Before:
+    the tags' texts differed, so the series was taken for one with per-slice rescales and read as float32:
+    twice the memory of the int16 GDCM reads for intercept 0 (for -1024 GDCM reads int32, as large). Now
+    rescales are compared as numbers: int16 (int32), the same values."""
     pydicom = pytest.importorskip("pydicom")
     from pydicom.uid import generate_uid
 
     from rcq.io.readers import read_scan
 
-    folder = tmp_path / "ct"
-    folder.mkdir()
-    series, study = generate_uid(), generate_uid()
-    for k in range(4):
-        path = folder / f"{k}.dcm"
-        _slice(path, np.full((8, 8), 1000 + k, np.int16), 2.0 * k, series, study, k)
-        ds = pydicom.dcmread(path)
-        ds.RescaleSlope, ds.RescaleIntercept = ("1", "-1024") if k % 2 else ("1.0", "-1024.0")
-        ds.save_as(path)
-    scan = read_scan(str(folder))
-    assert scan.data.dtype.kind == "i", scan.data.dtype
-    assert scan.data[:, 0, 0].tolist() == [-24, -23, -22, -21]
+    for intercept, want in (("0", np.int16), ("-1024", np.int32)):
+        folder = tmp_path / f"ct{intercept}"
+        folder.mkdir()
+        series, study = generate_uid(), generate_uid()
+        for k in range(4):
+            path = folder / f"{k}.dcm"
+            _slice(path, np.full((8, 8), 1000 + k, np.int16), 2.0 * k, series, study, k)
+            ds = pydicom.dcmread(path)
+            ds.RescaleSlope, ds.RescaleIntercept = ("1", intercept) if k % 2 else ("1.0", intercept + ".0")
+            ds.save_as(path)
+        scan = read_scan(str(folder))
+        assert scan.data.dtype == want, scan.data.dtype
+        assert scan.data[:, 0, 0].tolist() == [1000 + k + int(intercept) for k in range(4)]
