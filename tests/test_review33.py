@@ -99,6 +99,16 @@ print(peak / scan.data.nbytes)
 """
 
 
+def _can_measure_peak() -> bool:
+    """Whether this Linux lets a process reset its peak RSS (VmHWM), as the peak tests' subprocesses do."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return True
+    except OSError:
+        return False
+
+
 @pytest.mark.parametrize("kind", ["nrrd", "dicom"])
 def test_reading_a_scan_holds_its_voxels_once(tmp_path, kind):
     r"""A researcher reads a large CT (here 384 x 384 x 40 int16, 11 MiB; theirs 512 x 512 x 1500, 750 MiB)
@@ -108,14 +118,13 @@ def test_reading_a_scan_holds_its_voxels_once(tmp_path, kind):
     it was before, in a fresh process that had read a small scan once). Now the array is ITK's own buffer
     (writable, kept alive by the array): 1.00 and 1.01 times. ITK's NIfTI reader itself peaks at twice the
     size inside sitk.ReadImage (not changed here)."""
-    import os
     import subprocess
     import sys
 
     import SimpleITK as sitk
 
-    if not os.path.exists("/proc/self/clear_refs"):
-        pytest.skip("needs Linux's /proc to measure the peak")
+    if not _can_measure_peak():
+        pytest.skip("needs Linux's /proc/self/clear_refs (writable) to measure the peak")
     data = np.random.default_rng(0).integers(-1000, 2000, size=(40, 384, 384)).astype(np.int16)
     np.save(tmp_path / "want.npy", data)
     if kind == "nrrd":
@@ -462,12 +471,11 @@ def test_reading_a_vti_holds_few_copies_of_its_voxels(tmp_path, compress):
     inflated blocks joined into a second buffer, then the array cast into a third. Now the appended bytes
     are a view of the file's, the blocks are inflated into one buffer that becomes the array: 2.0 (the
     file and the array) and 1.8 (the compressed file and the array)."""
-    import os
     import subprocess
     import sys
 
-    if not os.path.exists("/proc/self/clear_refs"):
-        pytest.skip("needs Linux's /proc to measure the peak")
+    if not _can_measure_peak():
+        pytest.skip("needs Linux's /proc/self/clear_refs (writable) to measure the peak")
     data = np.random.default_rng(0).integers(-1000, 2000, size=(40, 384, 384)).astype(np.int16)
     np.save(tmp_path / "want.npy", data)
     path = _vti(tmp_path / "ct.vti", data, compress)
@@ -515,15 +523,14 @@ def test_a_percentile_preset_is_resolved_without_a_float64_copy_of_the_scan(tmp_
     ``np.percentile`` of the float64 voxels): 1.5 times (3.5 for that prepare, its TF check's sample).
     NumPy's percentile of an int16 array itself would interpolate in int16 (the 50th of -32768 and 32767
     is 32767.5); this one gives -0.5."""
-    import os
     import subprocess
     import sys
 
     from rcq.scan.presets import _linear_percentiles
 
     assert _linear_percentiles(np.array([-32768, 32767], np.int16), np.array([50.0]))[0] == -0.5
-    if not os.path.exists("/proc/self/clear_refs"):
-        pytest.skip("needs Linux's /proc to measure the peak")
+    if not _can_measure_peak():
+        pytest.skip("needs Linux's /proc/self/clear_refs (writable) to measure the peak")
     data = np.random.default_rng(0).integers(0, 4000, size=(40, 384, 384)).astype(np.int16)
     np.save(tmp_path / "t1.npy", data)
     out = subprocess.run([sys.executable, "-c", _RESOLVE_PEAK, str(tmp_path / "t1.npy")], cwd=tmp_path,
