@@ -24,7 +24,9 @@ a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       sorted by position; rescale applied)
 ``.dcm``, ``.ima``    one slice of a DICOM series: the series in its folder
                       that holds it (also a file without a known extension
-                      whose content is DICOM: a PACS export's ``IM0001``)
+                      whose content is DICOM: a PACS export's ``IM0001``), or
+                      one enhanced multi-frame file (Enhanced CT, MR, PET:
+                      each frame placed and rescaled by its functional groups)
 ``.npy``              NumPy, indexed ``[x, y, z]`` like nibabel's arrays;
                       ``spacing`` (default 1 mm), origin 0, axes along RAS
 ``.vol``              Mitsuba's grid (channel 0); ``spacing`` as for ``.npy``
@@ -104,13 +106,14 @@ class Scan:
         if not np.all(np.isfinite(self.spacing)) or np.any(self.spacing <= 0):
             raise SceneError(f"scan {self.source!r}: voxel spacing must be positive (got {self.spacing.tolist()})")
         if self.data.dtype.kind in "fc":
-            bad = ~np.isfinite(self.data)
-            if bad.any():  # else the presets' percentiles become NaN and the error names the TF
+            lo, hi = float(np.min(self.data)), float(np.max(self.data))  # NaN where any voxel is: no mask needed
+            bad = False if np.isfinite(lo) and np.isfinite(hi) else ~np.isfinite(self.data)
+            if np.any(bad):  # else the presets' percentiles become NaN and the error names the TF
                 idx = tuple(int(i) for i in np.argwhere(bad)[0][::-1])
                 raise SceneError(f"scan {self.source!r} holds {int(bad.sum())} NaN/Inf values (first at voxel "
                                  f"x,y,z={idx}); clean the data before rendering (e.g. "
                                  "numpy.nan_to_num(data, posinf=0, neginf=0))")
-            if float(np.max(self.data)) > BIGGEST or float(np.min(self.data)) < -BIGGEST:
+            if hi > BIGGEST or lo < -BIGGEST:
                 # float32 (the grid's type) lerps between two voxels by their difference: overflow
                 huge = np.abs(self.data) > BIGGEST
                 idx = tuple(int(i) for i in np.argwhere(huge)[0][::-1])
@@ -174,6 +177,24 @@ def _volume_index(source: str, count: int, volume, shape, fmt: str = "nii") -> i
     return int(volume)
 
 
+class _ItkBuffer:
+    """An ITK image's voxel buffer as NumPy takes it (``__array_interface__``), holding the image, so that the
+    array made of it keeps the buffer alive (SimpleITK's GetArrayViewFromImage does not)."""
+
+    def __init__(self, img):
+        import SimpleITK as sitk
+
+        self.img = img
+        view = sitk.GetArrayViewFromImage(img)  # the image made unique first: the buffer is this image's alone
+        self.__array_interface__ = dict(view.__array_interface__, data=(view.__array_interface__["data"][0], False))
+
+
+def _voxels(img) -> np.ndarray:
+    """The voxels of a SimpleITK image, (z, y, x), without a copy: ITK's own buffer, writable, kept alive by the
+    array. (SimpleITK's GetArrayFromImage copies it: a scan's reading peaked at twice its size.)"""
+    return np.asarray(_ItkBuffer(img))
+
+
 def _from_sitk(img, source: str, fmt: str, volume=None) -> Scan:
     import SimpleITK as sitk
 
@@ -196,7 +217,7 @@ def _from_sitk(img, source: str, fmt: str, volume=None) -> Scan:
         what = "a single 2D image: give the 3D file or series it comes from (for a DICOM slice, its folder)" \
             if img.GetDimension() == 2 else "rcq renders 3D volumes"
         raise SceneError(f"scan {source!r} is {img.GetDimension()}D; {what}")
-    data = sitk.GetArrayFromImage(img)  # (z, y, x)
+    data = _voxels(img)  # (z, y, x)
     direction_lps = np.array(img.GetDirection(), dtype=np.float64).reshape(3, 3)
     origin_lps = np.array(img.GetOrigin(), dtype=np.float64)
     return Scan(data=data, spacing=np.array(img.GetSpacing()), origin=LPS_TO_RAS @ origin_lps,
@@ -481,6 +502,9 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
         series = reader.GetGDCMSeriesIDs(folder)
     finally:
         sitk.ProcessObject.SetGlobalWarningDisplay(shown)
+    if member is not None and _is_dicomdir(member):
+        raise SceneError(f"scan {member!r} is a DICOMDIR, the index of a CD or PACS export, which holds no image"
+                         f"{_dicom_subfolders(folder) or ': give the folder of one series (its files)'}")
     if not series:
         why = _undecodable(folder, member)
         if member is not None:
@@ -503,18 +527,25 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
     files = reader.GetGDCMSeriesFileNames(folder, series[0])
     headers = _slice_headers(files) if len(files) >= 2 else None
     files = _one_orientation(folder, files, headers)
+    files = _one_grid(folder, files, member, headers)
     files = _one_volume(folder, files, member, volume, headers)
     positions = _check_slice_spacing(folder, files, headers)
     reader.SetFileNames(files)
     if _rescales_differ(files, headers):
         reader.SetOutputPixelType(sitk.sitkFloat32)  # each slice's own rescale, none truncated
+    # ITK's "Non uniform sampling or missing slices detected" for positions rounded in the headers: the
+    # slices' spacing is checked above (a slice missing refused), so its multi-line warning says nothing more
+    sitk.ProcessObject.SetGlobalWarningDisplay(positions is None and shown)
     try:
         img = reader.Execute()
     except RuntimeError as exc:
         said = " ".join(str(exc).split())
         raise SceneError(f"DICOM series in {folder!r} could not be read by GDCM{_undecodable(folder, files[0])}"
                          f" ({said[said.find('ITK ERROR'):] if 'ITK ERROR' in said else said})") from None
+    finally:
+        sitk.ProcessObject.SetGlobalWarningDisplay(shown)
     scan = _from_sitk(img, folder, "dicom")
+    _undo_monochrome1(scan, files, headers)
     if len(files) == 1 and scan.shape_xyz[2] == 1:
         scan = _one_slice_thickness(scan, files[0])
     if positions is not None:
@@ -529,14 +560,182 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
             direction[:, 2] = step / spacing[2]
             scan = Scan(data=scan.data, spacing=spacing, origin=LPS_TO_RAS @ positions[0], direction=direction,
                         source=scan.source, format=scan.format)
+    groups = _functional_groups(files[0]) if len(files) == 1 and scan.shape_xyz[2] > 1 else None
+    if groups is not None:  # one multi-frame file (Enhanced CT, MR, PET): each frame's own rescale and place
+        scan, order = _frame_geometry(scan, groups, files[0])
+        frames = _frame_rescales(groups, scan.shape_xyz[2])
+        if frames is not None:
+            applied, frames = frames[0], [frames[k] for k in order]  # GDCM's: the file's first frame's
+            scan = _per_frame_rescale(scan, frames, applied)
+            scan.padding = _one_padding(scan, [_pixel_padding(files[0], r) for r in frames])
+            return scan
     scan.padding = _pixel_padding(files[0])
+    if scan.padding is not None and _rescales_differ(files, headers):
+        scan.padding = _one_padding(scan, [_pixel_padding(f) for f in files])
     return scan
 
 
-def _pixel_padding(file: str) -> tuple | None:
-    """The series' Pixel Padding Value (0028,0120), to its Pixel Padding Range Limit (0028,0121) where given,
-    as (lo, hi) in the read data's units (stored values, as the tags are, through the first slice's Rescale
-    Slope and Intercept, as GDCM's reader applies them); None where the tag is missing or not a number."""
+def _functional_groups(file: str) -> dict | None:
+    """The elements of an enhanced multi-frame DICOM file's functional groups (Enhanced CT, MR, PET: the
+    Shared (5200,9229) and Per-frame (5200,9230) Functional Groups Sequences) that place and rescale its
+    frames, read from the file's bytes (explicit or implicit VR little endian): ``{"shared": {name: [values,
+    ...]}, "per": {name: [values, ...]}}``, each element's values in file order (the per-frame ones one per
+    frame, in frame order), for Rescale Intercept and Slope, Image Position and Orientation (Patient) and
+    Pixel Spacing; None where the file has no functional groups. (GDCM reads them, but applies the first
+    frame's rescale to every frame, and drops the geometry where the frames are not evenly spaced.)"""
+    try:
+        with open(file, "rb") as fh:
+            head = fh.read(132)
+            if head[128:132] != b"DICM":
+                return None
+            head += fh.read(32 << 20)  # the header and its functional groups lie before the pixel data
+    except OSError:
+        return None
+    syntax = transfer_syntax(file)
+    if syntax in ("1.2.840.10008.1.2.2", "1.2.840.10008.1.2.1.99"):  # big endian, deflated: not read here
+        return None
+    end = head.find(b"\xe0\x7f\x10\x00")  # Pixel Data (7FE0,0010)
+    head = head[:end] if end > 0 else head
+    shared, per = head.find(b"\x00\x52\x29\x92"), head.find(b"\x00\x52\x30\x92")  # (5200,9229), (5200,9230)
+    if per < 0 and shared < 0:
+        return None
+    implicit = syntax == "1.2.840.10008.1.2"
+    tags = {"intercept": b"\x28\x00\x52\x10", "slope": b"\x28\x00\x53\x10", "position": b"\x20\x00\x32\x00",
+            "orientation": b"\x20\x00\x37\x00", "pixel_spacing": b"\x28\x00\x30\x00"}
+
+    def values(tag: bytes, region: bytes) -> list:
+        out = []
+        for m in re.finditer(re.escape(tag) + (b"(....)" if implicit else b"DS(..)"), region, re.S):
+            n = int.from_bytes(m.group(1), "little")
+            if n > 256:
+                continue
+            try:
+                v = [float(x) for x in region[m.end():m.end() + n].strip(b" \x00").split(b"\\")]
+            except ValueError:
+                continue
+            if all(np.isfinite(v)):
+                out.append(v)
+        return out
+
+    regions = {"shared": head[shared:per] if 0 <= shared < per else head[shared:] if shared >= 0 else b"",
+               "per": head[per:shared] if 0 <= per < shared else head[per:] if per >= 0 else b""}
+    return {where: {name: values(tag, region) for name, tag in tags.items()} for where, region in regions.items()}
+
+
+def _frame_values(groups: dict, name: str, frames: int) -> list | None:
+    """Each frame's values of element ``name`` in :func:`_functional_groups`' ``groups``: the per-frame ones
+    where there is one a frame, else the shared one for every frame; None where neither."""
+    per, shared = groups["per"][name], groups["shared"][name]
+    if len(per) == frames:
+        return per
+    if len(shared) == 1 and not per:
+        return shared * frames
+    return None
+
+
+def _frame_rescales(groups: dict, frames: int) -> list | None:
+    """The (Rescale Slope, Rescale Intercept) of each frame (:func:`_functional_groups`), None where not one
+    of each a frame."""
+    slopes, intercepts = _frame_values(groups, "slope", frames), _frame_values(groups, "intercept", frames)
+    if slopes is None or intercepts is None:
+        return None
+    pairs = [(sl[0], i[0]) for sl, i in zip(slopes, intercepts, strict=True)]
+    return pairs if all(sl != 0 for sl, _ in pairs) else None
+
+
+def _frame_geometry(scan: Scan, groups: dict, file: str) -> tuple[Scan, list]:
+    """A multi-frame file's geometry from its frames' own positions (:func:`_functional_groups`), as a series'
+    (:func:`_check_slice_spacing`): frames stored out of position order sorted (GDCM stacks them in file
+    order), frames not evenly spaced refused (GDCM then drops the geometry, silently: 1 mm voxels at the
+    origin), and a gantry tilt (each frame moved within its plane) kept as a sheared grid. Returns the scan
+    and the frames' order (file frame of each slice); ``scan`` unchanged where the positions or the
+    orientation are not one a frame."""
+    frames = scan.shape_xyz[2]
+    order = list(range(frames))
+    pos, orient = _frame_values(groups, "position", frames), _frame_values(groups, "orientation", frames)
+    spacing = _frame_values(groups, "pixel_spacing", frames)
+    if pos is None or orient is None or spacing is None or any(len(p) != 3 for p in pos) \
+            or len(orient[0]) != 6 or len(spacing[0]) != 2 or min(spacing[0]) <= 0:
+        return scan, order
+    if any(np.abs(np.subtract(o, orient[0])).max() > 1e-3 for o in orient):
+        raise SceneError(f"DICOM file {file!r}: its {frames} frames are not all of one orientation (several "
+                         "stacks in one file: a localizer, or several orientations); rcq renders one volume: "
+                         "export one stack (one orientation) as its own file or series")
+    pos = np.array(pos, dtype=np.float64)
+    row, col = np.array(orient[0][:3]), np.array(orient[0][3:])
+    normal = np.cross(row, col)
+    along = pos @ normal
+    steps = np.abs(np.diff(along))
+    places = len(np.unique(np.round(along, 3)))
+    if places < frames:
+        raise SceneError(f"DICOM file {file!r}: its {frames} frames lie at {places} positions (several volumes "
+                         "in one file: phases or time points, or frames repeated); rcq renders one volume: "
+                         "export one of them as its own file or series")
+    data = scan.data
+    if np.any(np.diff(along) * (along[-1] - along[0]) <= 0):  # not in position order: sorted, as a series is
+        order = [int(k) for k in np.argsort(along, kind="stable")]
+        pos, along, data = pos[order], along[order], scan.data[order]
+        steps = np.abs(np.diff(along))
+    worst = int(np.argmax(steps))
+    if _uneven(along):
+        which = f"frames {order[worst] + 1} and {order[worst + 1] + 1}"
+        raise SceneError(f"DICOM file {file!r}: its {frames} frames are not evenly spaced ({steps.min():.4g} mm "
+                         f"apart, but {steps[worst]:.4g} mm between {which}, in position order): a frame missing; "
+                         "stacked evenly, every frame beyond would be misplaced. Resample it to even spacing "
+                         "first")
+    step = (pos[-1] - pos[0]) / (frames - 1)
+    direction = LPS_TO_RAS @ np.column_stack([row, col, step / np.linalg.norm(step)])
+    sp = np.array([spacing[0][1], spacing[0][0], np.linalg.norm(step)])  # Pixel Spacing: rows' (y), columns' (x)
+    origin = LPS_TO_RAS @ pos[0]
+    if data is scan.data and np.allclose(sp, scan.spacing, rtol=1e-5) and np.allclose(direction, scan.direction,
+                                                                                      atol=1e-5) \
+            and np.allclose(origin, scan.origin, rtol=0, atol=1e-4 * float(sp.min())):
+        return scan, order
+    return Scan(data=data, spacing=sp, origin=origin, direction=direction, source=scan.source,
+                format=scan.format), order
+
+
+def _per_frame_rescale(scan: Scan, frames: list, applied: tuple) -> Scan:
+    """``scan`` (one multi-frame file, every frame read through the ``applied`` (slope, intercept): the file's
+    first frame's, as GDCM reads it) with each frame through its own (slope, intercept) of ``frames``:
+    float32 where they differ."""
+    if all(f == applied for f in frames):
+        return scan
+    s0, i0 = applied
+    out = np.empty(scan.data.shape, np.float32)
+    for k, (slope, intercept) in enumerate(frames):  # the stored values back (integers), then this frame's
+        stored = np.rint((scan.data[k].astype(np.float64) - i0) / s0)
+        out[k] = stored * slope + intercept
+    return Scan(data=out, spacing=scan.spacing, origin=scan.origin, direction=scan.direction, source=scan.source,
+                format=scan.format)
+
+
+def _one_padding(scan: Scan, ends: list) -> tuple | None:
+    """A series whose slices' rescales differ (read as float32, each slice through its own Rescale Slope and
+    Intercept): its padding voxels (the stored Pixel Padding Value, to its Range Limit) hold another value in
+    each slice, ``ends[k]`` (lo, hi) in slice k (the series reader's order). They are set to one value, the
+    lowest of them (below every other voxel), which is returned as the series' padding (lo, hi)."""
+    if any(e is None for e in ends) or len(set(ends)) == 1:
+        return ends[0]
+    masks = []
+    for k, (lo, hi) in enumerate(ends):  # as float32 holds them: GDCM's rescale, in double, cast to float32
+        slab = scan.data[k]
+        tol = 1e-6 * max(1.0, abs(lo), abs(hi))
+        masks.append((slab >= np.float32(lo - tol)) & (slab <= np.float32(hi + tol)))
+    value = float(np.float32(min(lo for lo, _ in ends)))
+    rest = [float(scan.data[k][~m].min()) for k, m in enumerate(masks) if not m.all()]
+    if rest and min(rest) <= value:  # below every voxel of data, so that no voxel of data is taken for it
+        value = float(np.float32(min(rest) - max(1.0, 1e-3 * abs(min(rest)))))
+    for k, m in enumerate(masks):
+        scan.data[k][m] = value
+    return value, value
+
+
+def _pixel_padding(file: str, rescale: tuple | None = None) -> tuple | None:
+    """A slice's Pixel Padding Value (0028,0120), to its Pixel Padding Range Limit (0028,0121) where given,
+    as (lo, hi) in the read data's units (stored values, as the tags are, through the slice's Rescale Slope and
+    Intercept, as GDCM's reader applies them; ``rescale``: (slope, intercept) instead, a frame's of a
+    multi-frame file); None where the tag is missing or not a number."""
     import SimpleITK as sitk
 
     r = sitk.ImageFileReader()
@@ -559,7 +758,7 @@ def _pixel_padding(file: str) -> tuple | None:
     if pad is None:
         return None
     limit = number("0028|0121", pad)
-    slope, intercept = number("0028|1053", 1.0), number("0028|1052", 0.0)
+    slope, intercept = rescale or (number("0028|1053", 1.0), number("0028|1052", 0.0))
     ends = sorted((pad * slope + intercept, limit * slope + intercept))
     return float(ends[0]), float(ends[1])
 
@@ -639,6 +838,16 @@ def _dicom_subfolders(folder: str, most: int = 5) -> str:
     return f"; its subfolders hold DICOM files: {listed}; give one of them (a series' folder)"
 
 
+def _is_dicomdir(path: str) -> bool:
+    """Whether ``path`` is a DICOMDIR (Media Storage Directory Storage, 1.2.840.10008.1.3.10, in its file meta)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1024)
+    except OSError:
+        return False
+    return head[128:132] == b"DICM" and re.search(rb"1\.2\.840\.10008\.1\.3\.10(?![0-9.])", head) is not None
+
+
 def _is_dicom_file(path: str) -> bool:
     """Whether ``path`` is a DICOM Part 10 file ('DICM' after its 128-byte preamble)."""
     try:
@@ -683,8 +892,99 @@ _TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trig
               ("0020|0013", "Instance Number"))
 
 
-#: the tags :func:`_slice_headers` keeps: those of :data:`_TIME_TAGS`, Rescale Intercept and Rescale Slope
-_HEADER_TAGS = tuple(t for t, _ in _TIME_TAGS) + ("0028|1052", "0028|1053")
+#: the tags :func:`_slice_headers` keeps: those of :data:`_TIME_TAGS`, Rescale Intercept and Rescale Slope,
+#: Rows, Columns and Pixel Spacing
+_HEADER_TAGS = tuple(t for t, _ in _TIME_TAGS) + ("0028|1052", "0028|1053", "0028|0010", "0028|0011", "0028|0030",
+                                                  "0028|0004", "0028|0101", "0028|0103")
+
+
+def _undo_monochrome1(scan: Scan, files, headers: dict | None) -> None:
+    """Undo GDCM's inversion of MONOCHROME1 slices (Photometric Interpretation (0028,0004): "display the lowest
+    value white", as some PET, NM and CR series are stored), in place: GDCM inverts the stored values (s to
+    -1 - s for signed ones, 2^BitsStored - 1 - s for unsigned) before the rescale, so a PET's activity and a
+    CT's HU came out negated (0, 100, 200 read as -1, -101, -201); the rescaled values (the Modality LUT)
+    are the physical ones whatever the display. Slice k of the data is ``files[k]``."""
+    def tags_of(f):
+        if headers and f in headers:
+            return headers[f][2]
+        import SimpleITK as sitk
+
+        r = sitk.ImageFileReader()
+        r.SetFileName(f)
+        try:
+            r.ReadImageInformation()
+        except RuntimeError:
+            return {}
+        return {t: r.GetMetaData(t).strip() for t in _HEADER_TAGS if r.HasMetaDataKey(t)}
+
+    def number(tags, tag, default):
+        try:
+            value = float(tags.get(tag, "").split("\\")[0])
+        except ValueError:
+            return default
+        return value if np.isfinite(value) else default
+
+    first = tags_of(files[0])
+    if len(files) == 1 and first.get("0028|0004", "").strip().upper() == "MONOCHROME1" \
+            and _functional_groups(files[0]) is not None:
+        return  # an enhanced multi-frame file (whose IODs require MONOCHROME2): its rescale is its frames'
+    per_slice = len(files) == scan.data.shape[0]
+    for k in range(scan.data.shape[0]):
+        tags = tags_of(files[k]) if per_slice and k else first
+        if tags.get("0028|0004", "").strip().upper() != "MONOCHROME1":
+            continue
+        bits = int(number(tags, "0028|0101", 16))
+        top = -1.0 if number(tags, "0028|0103", 0) == 1 else float(2 ** bits - 1)
+        slope, intercept = number(tags, "0028|1053", 1.0), number(tags, "0028|1052", 0.0)
+        slab = scan.data[k]
+        wide = np.int64 if slab.dtype.kind in "iu" else np.float64
+        slab[...] = (slope * top + 2 * intercept - slab.astype(wide)).astype(slab.dtype)
+
+
+def _one_grid(folder: str, files, member: str | None, headers: dict | None):
+    """The files of one slice grid (Rows, Columns, Pixel Spacing): two series filed under one Series Instance
+    UID (a reformat or a derived series saved with the original's), or a slice of another size, which ITK's
+    series reader refuses with "ImageIO returns IO region that does not fully contain the requested region"
+    or stacks at the first slice's pixel spacing. The grid of ``member`` where given, else the one most
+    slices share, with a warning naming the others; refused where no grid is shared by two slices."""
+    import warnings
+
+    if not headers:
+        return files
+
+    def grid(f):
+        tags = headers[f][2]
+        try:
+            spacing = tuple(round(float(v), 4) for v in tags.get("0028|0030", "").split("\\"))
+        except ValueError:
+            spacing = ()
+        return tags.get("0028|0010", "").strip(), tags.get("0028|0011", "").strip(), spacing
+
+    groups = {}
+    for f in files:
+        groups.setdefault(grid(f), []).append(f)
+    if len(groups) == 1:
+        return files
+
+    def label(g):
+        rows, cols, spacing = g
+        at = " x ".join(f"{v:g}" for v in spacing[::-1]) + " mm" if spacing else "no pixel spacing"
+        fs = groups[g]
+        return f"{len(fs)} of {cols}x{rows} pixels at {at} (e.g. {os.path.basename(fs[0])})"
+
+    mine = os.path.realpath(member) if member is not None else None
+    chosen = next((g for g, fs in groups.items() if mine in map(os.path.realpath, fs)), None) if mine else None
+    if chosen is None:
+        chosen = max(groups, key=lambda g: len(groups[g]))
+        if len(groups[chosen]) < 2:
+            raise SceneError(f"DICOM series in {folder!r}: its {len(files)} slices are not of one grid (rows, "
+                             f"columns, pixel spacing): {'; '.join(label(g) for g in groups)}; rcq stacks the "
+                             "slices of one grid: keep one series' slices in the folder")
+    others = "; ".join(label(g) for g in groups if g != chosen)
+    warnings.warn(f"DICOM series in {folder!r}: its slices are not all of one grid (two series under one Series "
+                  f"Instance UID, or a slice of another size): read the {label(chosen)}, left out {others}; to "
+                  "read those, give one of their files", stacklevel=4)
+    return groups[chosen]
 
 
 def _one_orientation(folder: str, files, headers: dict | None):
@@ -721,7 +1021,15 @@ def _rescales_differ(files, headers: dict | None) -> bool:
     truncates the others' fractional values (373.7 read as 373) and wraps their negative ones."""
     if not headers:
         return False
-    return len({(headers[f][2].get("0028|1052", ""), headers[f][2].get("0028|1053", "")) for f in files}) > 1
+
+    def value(text: str, default: float):  # as numbers: "1" and "1.0", "-1024" and "-1024.000" are one rescale
+        try:
+            return float(text.split("\\")[0]) if text.strip() else default
+        except ValueError:
+            return text
+
+    return len({(value(headers[f][2].get("0028|1052", ""), 0.0), value(headers[f][2].get("0028|1053", ""), 1.0))
+                for f in files}) > 1
 
 
 def _one_volume(folder: str, files, member: str | None, volume: int | None, headers: dict | None):
@@ -820,6 +1128,18 @@ def _series_label(files) -> str:
     return f"{desc or 'no description'}: {len(files)} slices, e.g. {os.path.basename(files[0])}"
 
 
+def _uneven(along) -> bool:
+    """Whether slice positions ``along`` their normal (mm, in order) stray from even spacing, the line through
+    the first and last (where ITK's series reader stacks them), by more than a fifth of the step: a slice
+    missing strays by a third of a step (3 slices) to half a step or more; positions rounded in the header
+    (0.625 mm slices at 0.62, 1.25, 1.88: steps of 0.62 and 0.63 mm; or to 0.1 mm) by about half the
+    rounding."""
+    along = np.asarray(along, dtype=np.float64)
+    step = (along[-1] - along[0]) / (len(along) - 1)
+    even = along[0] + step * np.arange(len(along))
+    return float(np.abs(along - even).max()) > 0.2 * abs(step)
+
+
 def _check_slice_spacing(folder: str, files, headers: dict | None):
     """Refuse a series whose slices are not evenly spaced along their normal (a slice missing, or unreadable
     and left out by GDCM; two at one position): ITK would stack them evenly at the mean spacing, every slice
@@ -839,7 +1159,7 @@ def _check_slice_spacing(folder: str, files, headers: dict | None):
         raise SceneError(f"DICOM series in {folder!r}: {where(int(np.argmin(steps)))} lie at the same position: "
                          "a slice repeated (or two series with one ID); remove the copies")
     worst = int(np.argmax(steps))
-    if steps[worst] > 1.01 * steps.min():
+    if _uneven(positions):
         raise SceneError(
             f"DICOM series in {folder!r}: its {len(files)} slices are not evenly spaced ({steps.min():.4g} mm "
             f"apart, but {steps[worst]:.4g} mm between {where(worst)}): a slice missing or unreadable; stacked "
@@ -1020,6 +1340,9 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
 
             check_legacy(path)
         _check_data_file(path)
+        shown = sitk.ProcessObject.GetGlobalWarningDisplay()
+        if low.endswith(NIFTI_EXTENSIONS):  # ITK's multi-line "WARNING: ... has unexpected scales in sform" on
+            sitk.ProcessObject.SetGlobalWarningDisplay(False)  # stderr: rcq places NIfTI by nibabel's affine
         try:
             img = sitk.ReadImage(path)
         except RuntimeError as exc:
@@ -1032,6 +1355,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                                      "and raw files") from None
                 return scan
             raise SceneError(_unreadable(path, said)) from None
+        finally:
+            sitk.ProcessObject.SetGlobalWarningDisplay(shown)
         if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
             _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
         scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS + (".vtk",) if low.endswith(e)).lstrip("."),
