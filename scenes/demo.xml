@@ -55,6 +55,8 @@
             <float name="albedo" value="0"/>
             <volume type="gridvolume" name="sigma_t">
                 <string name="filename" value="data/demo.vol"/>
+                <!-- float32 lookups on CUDA too (its texture unit interpolates with 8-bit weights) -->
+                <boolean name="accel" value="false"/>
                 <transform name="to_world">
                     <scale value="2"/>
                     <translate value="-1, -1, -1"/>

@@ -149,6 +149,7 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
             <float name="albedo" value="0"/>
             <volume type="gridvolume" name="sigma_t">
                 <string name="filename" value={quoteattr(vol_file)}/>
+                <boolean name="accel" value="false"/>
                 <transform name="to_world">
                     <matrix value="{_matrix(to_world)}"/>
                 </transform>
