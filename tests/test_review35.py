@@ -69,3 +69,36 @@ def test_bundled_and_scan_scenes_read_their_grid_in_float32_on_cuda(tmp_path):
     assert np.array_equal(images[0][0], images[1][0]) and np.array_equal(images[0][1], images[1][1])
     assert images[0][0].mean() > 0.1
 
+
+def test_grid_check_admits_the_cuda_texture_units_weights():
+    """A user's own XML (no ``accel``: Mitsuba's default true) loaded with ``cuda_ad_rgb``: rcq checks its
+    reconstruction of the grid against Mitsuba's own lookup at random points.
+
+    Before: the tolerance was 2e-3 of the largest value on every backend; the texture unit's 8-bit weights
+    put Mitsuba's lookup up to 3 * 2^-8 of the data's range off the float32 interpolant, so a sharp grid
+    would have been refused ("disagrees with Mitsuba's own gridvolume ... please report this scene").
+    Measured here on a random 0/1 grid 16^3 with the weights rounded down to 1/256: max |difference| 6.0e-3
+    against the LLVM tolerance 2e-3. Now: on ``cuda_*`` variants the tolerance adds 3 * 2^-8 of the range
+    (13.7e-3 for this grid); on LLVM it is unchanged."""
+    from rcq.volume import grid as gridmod
+
+    rng = np.random.default_rng(3)
+    data = (rng.uniform(size=(16, 16, 16)) > 0.5).astype(np.float32)
+    u = rng.uniform(0.05, 0.95, size=(4000, 3))
+    n = 16
+    g = u * n - 0.5
+    i0 = np.floor(g).astype(np.int64)
+    a = np.floor((g - i0) * 256) / 256  # the texture unit's 8 fractional bits (worst case: truncated)
+    hw = np.zeros(len(u))
+    for dz in (0, 1):
+        for dy in (0, 1):
+            for dx in (0, 1):
+                w = ((a[:, 0] if dx else 1 - a[:, 0]) * (a[:, 1] if dy else 1 - a[:, 1])
+                     * (a[:, 2] if dz else 1 - a[:, 2]))
+                hw += w * data[np.minimum(i0[:, 2] + dz, n - 1), np.minimum(i0[:, 1] + dy, n - 1),
+                               np.minimum(i0[:, 0] + dx, n - 1)]
+    err = float(np.abs(hw - gridmod.trilinear_ref(data, u)).max())
+    llvm, cuda = (gridmod._check_tolerance(data, 1.0, v) for v in ("llvm_ad_rgb", "cuda_ad_rgb"))
+    assert llvm == pytest.approx(2e-3 + 1e-6)
+    assert llvm < err <= cuda, (llvm, err, cuda)
+    assert gridmod._check_tolerance(data, 2.0, "cuda_ad_rgb") == pytest.approx(2 * cuda, rel=1e-3)

@@ -583,6 +583,18 @@ def _grid_of(shape, data_format: str) -> Grid:
     return grid
 
 
+def _check_tolerance(data, scale: float, variant: str | None) -> float:
+    """How far Mitsuba's lookup may be from the float64 twin and still count as matching it: 2e-3 of the
+    largest |value| (float32 arithmetic). On CUDA a gridvolume without ``accel="false"`` (Mitsuba's default
+    is true) interpolates in the texture unit, whose weights have 8 fractional bits: up to 2^-8 of the
+    range of the data per axis, three axes, which the tolerance admits there."""
+    data = np.asarray(data)
+    tol = 2e-3 * float(np.abs(data).max(initial=0.0)) * abs(scale) + 1e-6
+    if (variant or "").startswith("cuda_") and data.size:
+        tol += 3 * 2.0 ** -8 * float(data.max() - data.min()) * abs(scale)
+    return tol
+
+
 def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> bool:
     """Compare our lookup with the medium's own sigma_t at random points beyond the grid's box (where a
     rotated grid's bounding box and its wrap mode reach) and inside it; sets ``grid.filter`` and
@@ -593,7 +605,7 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> bo
     inside = rng.uniform(0.02, 0.98, size=(n, 3))
     outside = rng.uniform(-1.6, 2.6, size=(8 * n, 3))
     outside = outside[np.any((outside < -0.02) | (outside > 1.02), axis=1)][:2 * n]
-    tol = 2e-3 * float(np.abs(grid.data).max()) * abs(grid.scale) + 1e-6
+    tol = _check_tolerance(grid.data, grid.scale, mi.variant())
 
     def mitsuba(u):
         world = (grid.to_world @ np.c_[u, np.ones(len(u))].T).T[:, :3]
