@@ -182,7 +182,10 @@ def _start(args) -> None:
     rcq.set_variant(args.variant)
     if getattr(args, "threads", None) is not None:
         import drjit as dr
+        import mitsuba as mi
 
+        if mi.variant().startswith("cuda_"):  # Dr.Jit's threads run LLVM kernels; the GPU runs CUDA's
+            _warn(f"-t {args.threads} has no effect on {mi.variant()}: the GPU renders, not CPU threads")
         dr.set_thread_count(args.threads)
     progress.configure(sys.stderr.isatty() and not getattr(args, "quiet", False))
 

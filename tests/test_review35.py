@@ -102,3 +102,50 @@ def test_grid_check_admits_the_cuda_texture_units_weights():
     assert llvm == pytest.approx(2e-3 + 1e-6)
     assert llvm < err <= cuda, (llvm, err, cuda)
     assert gridmod._check_tolerance(data, 2.0, "cuda_ad_rgb") == pytest.approx(2 * cuda, rel=1e-3)
+
+
+def test_threads_and_workers_say_what_they_mean_on_cuda(monkeypatch, capsys):
+    """``rcq render scan.nii.gz --variant cuda_ad_rgb -t 8 ...`` and ``rcq sweep ... --variant cuda_ad_rgb
+    --workers 4``. Before: both silent; -t set Dr.Jit's CPU thread count, which no CUDA kernel uses, and
+    --workers started 4 processes that all render on the one GPU, each with its own scene copy in its
+    memory. Now: ``rcq: warning: -t 8 has no effect on cuda_ad_rgb: ...`` and a warning that the 4
+    worker processes share the GPU (one process avoids that; one worker per GPU with --scheduler); on
+    LLVM neither says anything. (Checked here with the variant faked: no GPU.)"""
+    import argparse
+
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq import cli
+    from rcq.analysis import distribute
+
+    n = dr.thread_count()
+    monkeypatch.setattr(rcq, "set_variant", lambda v: None)
+    try:
+        for variant, warned in (("cuda_ad_rgb", True), ("llvm_ad_rgb", False)):
+            monkeypatch.setattr(mi, "variant", lambda v=variant: v)
+            cli._start(argparse.Namespace(variant=variant, threads=2, quiet=True))
+            err = capsys.readouterr().err
+            assert ("rcq: warning: -t 2 has no effect on cuda_ad_rgb" in err) == warned, err
+    finally:
+        monkeypatch.undo()
+        dr.set_thread_count(n)
+    note = distribute.gpu_workers_note("cuda_ad_rgb", 4)
+    assert "--workers 4 on cuda_ad_rgb" in note and "share" in note and "--scheduler" in note
+    assert distribute.gpu_workers_note("llvm_ad_rgb", 4) is None
+    assert distribute.gpu_workers_note("cuda_ad_rgb", 1) is None
+
+    # executor(): the note as a warning, before any cluster starts (the cluster refused here to stop early)
+    import distributed
+
+    class Refused(Exception):
+        pass
+
+    def refuse(*a, **k):
+        raise Refused
+
+    monkeypatch.setattr(mi, "variant", lambda: "cuda_ad_rgb")
+    monkeypatch.setattr(distributed, "LocalCluster", refuse)
+    with pytest.warns(UserWarning, match="worker processes share this machine's GPU"), pytest.raises(Refused):
+        with distribute.executor(workers=3):
+            pass

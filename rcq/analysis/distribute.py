@@ -219,6 +219,17 @@ def check_flags(workers: int | None, scheduler: str | None) -> None:
         raise OptionError(f"--scheduler expects an address such as tcp://host:8786 (got {scheduler!r})")
 
 
+def gpu_workers_note(variant: str, workers: int) -> str | None:
+    """What ``--workers N`` means on a CUDA variant (None on LLVM): the local cluster's processes all render
+    on the same GPU, each with its own copy of the scene and its own kernels, so they take turns on it."""
+    if not variant.startswith("cuda_") or workers < 2:
+        return None
+    return (f"--workers {workers} on {variant}: the {workers} worker processes share this machine's GPU "
+            "(each holds its own copy of the scene in GPU memory and its renders wait for the others'); "
+            "one process (no --workers) avoids that; for several GPUs start one worker per GPU "
+            "(CUDA_VISIBLE_DEVICES) and pass --scheduler")
+
+
 @contextlib.contextmanager
 def executor(workers: int | None = None, scheduler: str | None = None, *, threads: int | None = None):
     """The executor for ``--workers N`` / ``--scheduler ADDRESS`` (neither: :class:`Serial`).
@@ -240,6 +251,8 @@ def executor(workers: int | None = None, scheduler: str | None = None, *, thread
 
     cluster = None
     setup = {"variant": mi.variant(), "threads": threads}
+    if workers and gpu_workers_note(setup["variant"], workers):
+        warnings.warn(gpu_workers_note(setup["variant"], workers), stacklevel=3)
     try:
         if scheduler:
             client = _connect(Client, scheduler)
