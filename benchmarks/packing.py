@@ -28,7 +28,8 @@ along z, ``--dir``), and in the march itself (the throughput benchmark's
 scene, post, unshaded, f = 2, at ``--march-res``), the layout swapped in
 for the grid's lookup; kernel times from Dr.Jit's kernel history.
 
-    python benchmarks/packing.py [--n 256] [--res 512] [--steps 256] [--rounds 5] [--json out.json]
+    python benchmarks/packing.py [--n 256] [--res 512] [--steps 256] [--rounds 5] [--variant cuda_ad_rgb]
+                                 [--json out.json]
 """
 
 from __future__ import annotations
@@ -49,8 +50,11 @@ def main(argv=None) -> int:
     ap.add_argument("--only", default="", help="comma-separated layout names (default: all)")
     ap.add_argument("--dir", default="0.05,0.03,1.0", help="the rays' direction (o in the z = 0 face)")
     ap.add_argument("--march-res", type=int, default=256, help="image size of the march timing (0: none)")
+    ap.add_argument("--variant", default="llvm_ad_rgb", help="Mitsuba variant (llvm_ad_rgb, cuda_ad_rgb)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+
+    import importlib
 
     import drjit as dr
     import mitsuba as mi
@@ -58,7 +62,8 @@ def main(argv=None) -> int:
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
+    jit = importlib.import_module(mi.Float.__module__)  # the variant's array types: drjit.llvm.ad, drjit.cuda.ad
     from rcq.volume.lookup import PAD, DataLookup, _cell, _lerp, padded_strides
     from rcq.volume.packed import PackedLookup, half_to_float
 
@@ -93,9 +98,7 @@ def main(argv=None) -> int:
         return half_to_float(w, True)
 
     A2f, A4f = mi.Vector2f, mi.Vector4f
-    A2h = dr.llvm.ad.Array2f16
-    A4h = dr.llvm.ad.Array4f16
-    F16 = dr.llvm.ad.Float16
+    A2h, A4h, F16 = jit.Array2f16, jit.Array4f16, jit.Float16
 
     layouts = {}
 
@@ -356,6 +359,7 @@ def main(argv=None) -> int:
                 mtimes[name].append(march(name)[0])
     samples = args.res * args.res * args.steps
     result = {"benchmark": "packing", "date": time.strftime("%Y-%m-%d"), "machine": machine(),
+              "variant": mi.variant(),
               "grid": args.n, "image": args.res, "steps": args.steps, "dir": args.dir,
               "march_image": args.march_res, "layouts": {}}
     first = {}
