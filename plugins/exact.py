@@ -30,7 +30,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import OptionError
-from rcq.march.exact import optical_depth_exact, optical_depth_exact_between
+from rcq.march.exact import _rays, optical_depth_exact, optical_depth_exact_between
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
 from rcq.options import SAMPLING_INTEGRATOR_PROPERTIES
 from rcq.volume.grid import check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
@@ -100,8 +100,8 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
             self._box = len(grids) == 1 and len(grids[0].shapes) == 1 and shape_is_grid_box(grids[0].shape,
                                                                                              grids[0].to_world)
             self._grids = grids
-        o = np.array(ray.o, dtype=np.float64).T
-        d = np.array(ray.d, dtype=np.float64).T
+        # one row per ray: an orthographic camera's rays share one direction (Dr.Jit keeps one value)
+        o, d = _rays(np.array(ray.o, dtype=np.float64).T, np.array(ray.d, dtype=np.float64).T)
         grids = self._grids
         if self._box:
             tau = optical_depth_exact(grids[0], o, d)
@@ -129,7 +129,7 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
                         tau += np.where(here, optical_depth_exact_between(g, o, d, np.where(here, lo, 0.0),
                                                                           np.where(here, hi, 0.0)), 0.0)
         T = mi.Float(np.exp(-tau).astype(np.float32))
-        L = dr.zeros(mi.Spectrum, dr.width(ray.d))
+        L = dr.zeros(mi.Spectrum, dr.width(T))
         env = None if self._hide_emitters else scene.environment()
         if env is not None:
             si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.d))

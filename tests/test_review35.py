@@ -178,3 +178,40 @@ def test_packing_benchmark_takes_the_variant(tmp_path):
         r = subprocess.run([*base, "--variant", "cuda_ad_rgb"], cwd=tmp_path, capture_output=True, text=True,
                            timeout=300)
         assert r.returncode != 0 and "NVIDIA GPU" in r.stderr, r.stderr[-2000:]
+
+
+def _ortho_scene(integrator, pixel_format="rgba", env=None, spp=64):
+    """A 16 x 16 orthographic view twice as wide as a grid cube (its corners miss the volume), no
+    environment emitter unless ``env`` (as tests/test_review19.py's)."""
+    import mitsuba as mi
+
+    from tests.conftest import grid_scene
+
+    rng = np.random.default_rng(7)
+    sensor = {"type": "orthographic", "film": {"type": "hdrfilm", "width": 16, "height": 16,
+                                               "pixel_format": pixel_format, "rfilter": {"type": "box"}},
+              "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
+              @ mi.ScalarTransform4f().scale([1.6, 1.6, 1]),
+              "sampler": {"type": "independent", "sample_count": spp}}
+    return mi.load_dict(grid_scene(rng.random((8, 8, 8)), integrator=integrator, sensor=sensor, env=env))
+
+
+def test_exact_reference_renders_an_orthographic_camera(monkeypatch):
+    """``mi.render(scene, integrator=mi.load_dict({"type": "rcq_exact"}))`` with an ``orthographic``
+    sensor, 16 x 16 at 64 spp (16384 rays, an 8^3 grid). Before: ``ValueError: operands could not be
+    broadcast together with shapes (6302,8) (0,1)``: the rays share one direction, which Dr.Jit keeps as
+    one value, and the integration in chunks of rays (10082 rays here) sliced that one row away beyond
+    the first chunk (below one chunk it broadcast by luck). Now the rays' origins and directions are
+    broadcast to one row each first: the image is the one integrated in a single chunk, bit for bit, and
+    agrees with raycast at f = 64 (max |diff| 6e-8, sky 1)."""
+    import mitsuba as mi
+
+    import rcq.march.exact as exact
+
+    img = np.array(mi.render(_ortho_scene({"type": "rcq_exact"}, pixel_format="rgb", env=[1, 1, 1]), seed=0))
+    monkeypatch.setattr(exact, "_CHUNK_POINTS", 1 << 30)
+    whole = np.array(mi.render(_ortho_scene({"type": "rcq_exact"}, pixel_format="rgb", env=[1, 1, 1]), seed=0))
+    assert np.array_equal(img, whole) and img.min() < 0.9
+    rc = np.array(mi.render(_ortho_scene({"type": "raycast", "samples_per_voxel": 64.0}, pixel_format="rgb",
+                                         env=[1, 1, 1]), seed=0))
+    assert np.abs(rc - img).max() < 1e-5, np.abs(rc - img).max()

@@ -31,10 +31,16 @@ from rcq.volume.grid import Grid, trilinear_ref
 _G = 1.0 / np.sqrt(3.0)
 
 
+def _rays(o, d):
+    """``o``, ``d`` as float64 (N, 3) arrays of one length: a camera whose rays share one origin or one
+    direction (an orthographic one: Dr.Jit keeps ``ray.d`` as one value) gives a (1, 3) array for it."""
+    return np.broadcast_arrays(np.atleast_2d(np.asarray(o, dtype=np.float64)),
+                               np.atleast_2d(np.asarray(d, dtype=np.float64)))
+
+
 def _local_interval(grid: Grid, o, d, maxt):
     """Rays in the unit-cube frame and their [t0, t1] in the box (t0 = t1 on a miss)."""
-    o = np.asarray(o, dtype=np.float64)
-    d = np.asarray(d, dtype=np.float64)
+    o, d = _rays(o, d)
     M = grid.to_local
     a = o @ M[:3, :3].T + M[:3, 3]
     b = d @ M[:3, :3].T
@@ -57,8 +63,7 @@ def optical_depth_exact_between(grid: Grid, o: np.ndarray, d: np.ndarray, t0: np
     ray's t is the unit-cube frame's (``to_local`` is affine), and beyond the box the clamped interpolant
     is constant along the axes it clamps, so the same breaks at the centre planes keep every piece a
     cubic: still exact."""
-    o = np.asarray(o, dtype=np.float64)
-    d = np.asarray(d, dtype=np.float64)
+    o, d = _rays(o, d)
     M = grid.to_local
     a = o @ M[:3, :3].T + M[:3, 3]
     b = d @ M[:3, :3].T
