@@ -19,6 +19,10 @@ with ``raycast``; the integral over each piece is this module's own). Several
 media (or one medium in several shapes) take volpath's medium rule along the
 ray (:func:`rcq.march.extent.media_pieces`), each piece integrated on its own
 medium's grid.
+
+An ``rgba`` film's A follows raycast's rule (volpath's): 1 where an
+environment emitter is seen, else each sample counts with the opacity
+``1 - exp(-tau)`` as probability (:meth:`rcq.renderer.VolumeRenderer.alpha_mask`).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from rcq.errors import OptionError
 from rcq.march.exact import _rays, optical_depth_exact, optical_depth_exact_between
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
 from rcq.options import SAMPLING_INTEGRATOR_PROPERTIES
+from rcq.renderer import VolumeRenderer
 from rcq.volume.grid import check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
 
 if mi.variant() is None:
@@ -136,7 +141,9 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
             si.wi = -ray.d
             si.t = dr.inf
             L = T * env.eval(si, active)
-        return L, mi.Bool(active), []
+        # an rgba film's A by volpath's rule, as raycast's: 1 with an environment seen, else each sample
+        # counts with the opacity 1 - T as probability (A was 1 in every pixel, also where rays miss)
+        return L, VolumeRenderer.alpha_mask(scene, T, active, sampler, None, self._hide_emitters), []
 
     def aov_names(self):
         return []

@@ -215,3 +215,27 @@ def test_exact_reference_renders_an_orthographic_camera(monkeypatch):
     rc = np.array(mi.render(_ortho_scene({"type": "raycast", "samples_per_voxel": 64.0}, pixel_format="rgb",
                                          env=[1, 1, 1]), seed=0))
     assert np.abs(rc - img).max() < 1e-5, np.abs(rc - img).max()
+
+
+def test_exact_reference_alpha_is_the_volumes_coverage():
+    """``rcq_exact`` on a film with ``pixel_format="rgba"`` and no environment emitter (a volume to lay
+    over a background of one's own; 16 x 16 orthographic, corners outside the grid's cube, 64 spp).
+    Before: A was 1 in every pixel (the mask of every sample), where raycast's and volpath's A is 0 where
+    the rays miss the volume (A's mean 1.0 against raycast's 0.2501 and volpath's 0.2498). Now rcq_exact
+    takes raycast's rule (volpath's): 1 with an environment seen, else a sample counts with the opacity
+    1 - T as probability: A's mean 0.2501, 0 in the corners, 1 everywhere with a sky, drawn again with the
+    sky hidden (``hide_emitters``); R, G, B are the rgb film's bit for bit."""
+    import mitsuba as mi
+
+    img = np.array(mi.render(_ortho_scene({"type": "rcq_exact"}), seed=0))
+    alpha = img[..., 3]
+    assert alpha[0, 0] == 0.0 and alpha[-1, -1] == 0.0 and alpha.max() > 0.3
+    rc = np.array(mi.render(_ortho_scene({"type": "raycast", "opacity_aov": True}), seed=0))
+    assert abs(alpha.mean() - rc[..., 4].mean()) < 0.01 and abs(alpha.mean() - rc[..., 3].mean()) < 0.01
+    rgb = np.array(mi.render(_ortho_scene({"type": "rcq_exact"}, pixel_format="rgb"), seed=0))
+    assert np.array_equal(img[..., :3], rgb)
+    sky = np.array(mi.render(_ortho_scene({"type": "rcq_exact"}, env=[1, 1, 1]), seed=0))
+    assert np.all(sky[..., 3] == 1.0)
+    hidden = np.array(mi.render(_ortho_scene({"type": "rcq_exact", "hide_emitters": True}, env=[1, 1, 1]),
+                                seed=0))
+    assert hidden[0, 0, 3] == 0.0 and abs(hidden[..., 3].mean() - alpha.mean()) < 0.01
