@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import sys
 import threading
 
 import drjit as dr
@@ -74,6 +75,17 @@ if mi.variant() is None:
 #: The variant whose base classes this module's classes derive from.
 VARIANT = mi.variant()
 
+
+
+def _render_op_params(frame):
+    """The parameters Mitsuba's ``mi.render(scene, params)`` gave its render op (``mitsuba.python.util.
+    _RenderOp``), when ``frame`` is that op's ``eval`` calling the integrator's render; else None (a
+    render that no derivative follows, or another Mitsuba whose op looks otherwise: nothing refused)."""
+    op = frame.f_locals.get("self") if frame is not None and frame.f_code.co_name == "eval" else None
+    cls = getattr(sys.modules.get("mitsuba.python.util"), "_RenderOp", None)
+    if cls is None or not isinstance(op, cls):
+        return None
+    return getattr(op, "params", None)
 
 class RaycastIntegrator(mi.SamplingIntegrator):
     def __init__(self, props: mi.Properties):
@@ -252,6 +264,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             # runs twice nested, each installing its Ctrl-C handler (ScopedSignalHandler)
             _before_nested_binding()
             return super().render(scene, sensor, seed, spp, develop, evaluate)
+        # mi.render(scene, params): a derivative of this image is asked (Mitsuba's render op holds the
+        # parameters): gradients enabled on what raycast does not differentiate (the camera, an emitter)
+        # refused now, as render_forward / render_backward refuse them, not after the forward render
+        self._refuse_underived(scene, _render_op_params(sys._getframe(1)))
         with self._lock:
             sensors = scene.sensors()
             if isinstance(sensor, int):  # an index out of range: Mitsuba's own error (super().render)

@@ -29,6 +29,8 @@ Tolerances, derived:
 
 from __future__ import annotations
 
+import re
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -352,12 +354,16 @@ def test_a_gradient_raycast_does_not_take_is_refused_not_zero(key, mode):
     assert np.abs(np.array(dr.grad(params[ALPHA]))).max() > 0.1
     dr.enable_grad(params[key])
     params.update()
-    if mode == "backward":
-        img = mi.render(scene, params=params, seed=0, seed_grad=SG)
-        with pytest.raises(OptionError, match=rf"gradients are enabled on '{key}'.*integrator.tf_points_alpha"):
-            dr.backward(dr.sum(img))
-    else:
+    if mode == "forward":
         dr.set_grad(params[ALPHA], 1.0)
-        img = mi.render(scene, params=params, seed=0, seed_grad=SG)
-        with pytest.raises(OptionError, match=rf"gradients are enabled on '{key}'"):
-            dr.forward_to(img)
+    # refused at mi.render(scene, params), before the forward render (tests/test_review35.py), in both modes
+    with pytest.raises(RuntimeError) as info:
+        mi.render(scene, params=params, seed=0, seed_grad=SG)
+    cause = info.value
+    while cause.__cause__ is not None or cause.__context__ is not None:
+        cause = cause.__cause__ or cause.__context__
+    assert isinstance(cause, OptionError), cause
+    assert re.search(rf"gradients are enabled on '{key}'.*integrator.tf_points_alpha", str(cause)), cause
+    # the parts of the API that take the parameters themselves refuse them as before
+    with pytest.raises(OptionError, match=rf"gradients are enabled on '{key}'"):
+        scene.integrator().render_forward(scene, params)

@@ -239,3 +239,42 @@ def test_exact_reference_alpha_is_the_volumes_coverage():
     hidden = np.array(mi.render(_ortho_scene({"type": "rcq_exact", "hide_emitters": True}, env=[1, 1, 1]),
                                 seed=0))
     assert hidden[0, 0, 3] == 0.0 and abs(hidden[..., 3].mean() - alpha.mean()) < 0.01
+
+
+@pytest.mark.parametrize("key", ["sensor.to_world", "env.radiance.value"])
+def test_a_gradient_raycast_does_not_take_is_refused_at_mi_render(key, monkeypatch):
+    """``params = mi.traverse(scene); dr.enable_grad(params["sensor.to_world"]); params.update();
+    img = mi.render(scene, params); dr.backward(loss(img))`` (a camera pose fit, or an emitter's
+    radiance) with raycast. Before: the whole forward render ran (its march traced every ray), and
+    only ``dr.backward`` said "gradients are enabled on 'sensor.to_world', which raycast does not
+    differentiate". Now ``mi.render(scene, params)`` refuses it before any ray is traced (the march is
+    not entered: 0 calls of the renderer's sample), the same OptionError as the cause of Dr.Jit's
+    custom-op RuntimeError; ``mi.render(scene)`` without the parameters (no derivative asked) still
+    renders, and ``render_forward``/``render_backward`` refuse as before."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.errors import OptionError
+    from tests.conftest import grid_scene
+
+    rng = np.random.default_rng(7)
+    scene = mi.load_dict(grid_scene(rng.random((8, 8, 8)), integrator={"type": "raycast"}, env=[1, 1, 1],
+                                    res=(16, 16)))
+    params = mi.traverse(scene)
+    dr.enable_grad(params[key])
+    params.update()
+    renderer = scene.integrator().renderer
+    calls = []
+    sample = renderer.sample
+    monkeypatch.setattr(renderer, "sample", lambda *a, **k: calls.append(1) or sample(*a, **k))
+    with pytest.raises(RuntimeError) as info:
+        mi.render(scene, params, seed=0)
+    cause = info.value
+    while cause.__cause__ is not None or cause.__context__ is not None:
+        cause = cause.__cause__ or cause.__context__
+    assert isinstance(cause, OptionError) and f"gradients are enabled on '{key}'" in str(cause), cause
+    assert calls == []
+    img = np.array(mi.render(scene, seed=0))  # no derivative asked: rendered
+    assert calls and img.min() < 0.9
+    with pytest.raises(OptionError, match=f"gradients are enabled on '{key}'"):
+        scene.integrator().render_backward(scene, params, dr.ones(mi.TensorXf, (16, 16, 3)))
