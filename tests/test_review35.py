@@ -278,3 +278,72 @@ def test_a_gradient_raycast_does_not_take_is_refused_at_mi_render(key, monkeypat
     assert calls and img.min() < 0.9
     with pytest.raises(OptionError, match=f"gradients are enabled on '{key}'"):
         scene.integrator().render_backward(scene, params, dr.ones(mi.TensorXf, (16, 16, 3)))
+
+
+@pytest.mark.parametrize("wrap", ["clamp", "repeat", "mirror"])
+def test_lookup_from_device_values_is_the_host_ones(wrap):
+    """The float32 lookup made from the scene's own device array (``device=``: a gather through the
+    padding's index map) holds the same words as the one made from the host copy (``np.pad`` and an
+    upload), bit for bit, bricked or row by row; other formats ignore ``device`` (encoded on the host)."""
+    import mitsuba as mi
+
+    from rcq.volume.lookup import DataLookup
+    from rcq.volume.packed import PackedLookup
+
+    rng = np.random.default_rng(2)
+    data = (rng.random((7, 10, 13)) * 4).astype(np.float32)
+    dev = mi.Float(data.ravel())
+    for kind in (PackedLookup, DataLookup):
+        for fmt in ("float32", "float16", "uint8"):
+            host = kind(data, fmt, wrap=wrap)
+            here = kind(data, fmt, wrap=wrap, device=dev)
+            assert np.array_equal(np.array(host.array), np.array(here.array)), (kind, fmt)
+            assert here.res == host.res and here.strides == host.strides
+
+
+def test_a_density_fit_step_pads_its_grid_on_the_device(monkeypatch):
+    """A density fit (``params[key] = new grid; params.update(); mi.render(scene, params)``, each
+    step a new ``sigma_t.data``). Before: every step read the tensor back to the host, padded it there
+    (``np.pad``) and copied the padded grid to the device again: on CUDA a device-to-host-to-device
+    round trip per step; on LLVM at 160^3 the host part of the rebinding took 71 ms of a 0.77 s step
+    (64^2, profile). Now the lookup is gathered from the tensor on the device (no ``np.pad``, nothing
+    uploaded; 56 ms of the rebinding left here, mostly the host copy that the NaN check, the skip
+    blocks and the float64 twins read); images and gradients bit for bit the host path's."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.volume import grid as gridmod
+    from tests.conftest import grid_scene
+
+    rng = np.random.default_rng(4)
+    start = (rng.random((12, 12, 12)) * 2).astype(np.float32)
+    steps = [(rng.random((12, 12, 12)) * 2).astype(np.float32) for _ in range(2)]
+
+    def run(device_path: bool):
+        if not device_path:
+            monkeypatch.setattr(gridmod, "_device_values", lambda t: None)
+        scene = mi.load_dict(grid_scene(start, integrator={"type": "raycast"}, env=[1, 1, 1], res=(16, 16)))
+        params = mi.traverse(scene)
+        key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+        mi.render(scene, seed=0)  # the first load (its padding index made and kept)
+        out = []
+        for new in steps:
+            params[key] = mi.TensorXf(new[..., None])
+            dr.enable_grad(params[key])
+            params.update()
+            if device_path:
+                with monkeypatch.context() as m:
+                    m.setattr(np, "pad", lambda *a, **k: (_ for _ in ()).throw(AssertionError("np.pad")))
+                    img = mi.render(scene, params, seed=0)
+                    dr.backward(dr.mean(img))
+            else:
+                img = mi.render(scene, params, seed=0)
+                dr.backward(dr.mean(img))
+            out.append((np.array(img), np.array(dr.grad(params[key]))))
+        monkeypatch.undo()
+        return out
+
+    now, before = run(True), run(False)
+    for (a, ga), (b, gb) in zip(now, before, strict=True):
+        assert np.array_equal(a, b) and np.array_equal(ga, gb)
+        assert np.abs(ga).max() > 0

@@ -89,9 +89,12 @@ class Grid:
         """
         return float(self.voxel_size.min())
 
-    def store(self, data_format: str = "float32"):
+    def store(self, data_format: str = "float32", device=None):
         """Store the data for the kernel's lookup (:class:`rcq.volume.lookup.DataLookup`):
-        ``float32`` (exact), ``float16`` (half the memory) or ``uint8`` (a quarter)."""
+        ``float32`` (exact), ``float16`` (half the memory) or ``uint8`` (a quarter).
+
+        ``device``: the data's own values on the device (the array of the scene's ``sigma_t.data``), from
+        which a float32 lookup is made there (no padded host copy, no host-to-device copy)."""
         from rcq.volume.lookup import PAD, DataLookup
         from rcq.volume.packed import PackedLookup
 
@@ -106,7 +109,8 @@ class Grid:
         try:
             # bricks for the trilinear filter (rcq.volume.packed); nearest reads one voxel, row by row
             kind = PackedLookup if self.packed and self.filter == "trilinear" else DataLookup
-            self.lookup = kind(self.data, data_format, adopt=adopt, wrap=self.wrap, filter=self.filter)
+            self.lookup = kind(self.data, data_format, adopt=adopt, wrap=self.wrap, filter=self.filter,
+                               device=device)
         except Exception:
             self.data_format = None  # nothing usable: the next render tries again (and says why)
             raise
@@ -466,7 +470,8 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     params = mi.traverse(med)
     if "sigma_t.data" not in params or _volume_signature(params) != old.signature:
         return None
-    data = np.array(params["sigma_t.data"], dtype=np.float32)
+    tensor = params["sigma_t.data"]
+    data = np.array(tensor, dtype=np.float32)
     if data.ndim != 4 or data.shape[3] != 1 or data.shape[:3] != old.data.shape:
         return None
     data = data[..., 0]
@@ -481,8 +486,16 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
                 packed=old.packed)
     grid.signature, grid.checked_alone = old.signature, True
     del data
-    grid.store(data_format)
+    grid.store(data_format, device=_device_values(tensor))
     return grid
+
+
+def _device_values(tensor):
+    """The flat float32 device array of a ``sigma_t.data`` tensor of one channel (its values, detached),
+    for :meth:`Grid.store`; None where it is not one."""
+    if not isinstance(tensor, mi.TensorXf) or len(tensor.shape) != 4 or tensor.shape[3] != 1:
+        return None
+    return dr.detach(tensor.array)
 
 
 def _phase(med, params):
@@ -535,6 +548,7 @@ def _grid_of(shape, data_format: str) -> Grid:
     med = shape.interior_medium()
     params = mi.traverse(med)
     homogeneous = med.class_name() == "HomogeneousMedium"
+    device = None  # the data's values on the device (a gridvolume's), for the lookup made there
     if homogeneous:
         data, to_local = _homogeneous(shape, med, params)
         data = data[..., None]
@@ -546,6 +560,7 @@ def _grid_of(shape, data_format: str) -> Grid:
         tensor = params["sigma_t.data"]
         _check_memory(tensor.shape)
         data = np.array(tensor, dtype=np.float32)
+        device = _device_values(tensor)
     if data.ndim != 4:
         raise SceneError(f"'sigma_t' grid has unexpected shape {data.shape}")
     if data.shape[3] != 1:
@@ -579,7 +594,7 @@ def _grid_of(shape, data_format: str) -> Grid:
     if not homogeneous:
         grid.checked_alone = _check_against_mitsuba(grid, med)
         grid.signature = _volume_signature(params)
-    grid.store(data_format)
+    grid.store(data_format, device=device)
     return grid
 
 

@@ -309,10 +309,17 @@ class DataLookup:
     """A (Z, Y, X) grid stored in ``data_format``, looked up at unit-cube points."""
 
     def __init__(self, data: np.ndarray, data_format: str = "float32", adopt=None, wrap: str = "clamp",
-                 filter: str = "trilinear"):
+                 filter: str = "trilinear", device=None):
         """``adopt(padded)``, if given, receives the padded float32 host array
         (Z + 6, Y + 6, X + 6) before it is copied to the device, so that the
         caller can drop its own copy of ``data`` and keep a view instead.
+
+        ``device``: the same values as ``data``, already on the device (``mi.Float``, flat (Z, Y, X) order:
+        the array of ``mi.traverse``'s ``sigma_t.data``). With ``data_format`` float32 the padded rows are
+        then a gather of it through the padding's index map (:func:`padding_index`: the same values as
+        NumPy's edge padding, bit for bit), made on the device: no padded host copy, nothing copied from
+        the host to the device (a fit's every step on CUDA), ``adopt`` not called. ``data`` is still read
+        on the host for the checks of the other formats.
 
         ``wrap``: what the lookup reads beyond the grid's box, as the
         gridvolume's ``wrap_mode``: ``clamp`` (the border voxels: the padding,
@@ -351,29 +358,48 @@ class DataLookup:
         if data_format == "uint8":
             lo, hi = float(data.min()), float(data.max())
             self.lo, self.step = lo, (hi - lo) / 255.0 if hi > lo else 1.0
+        shape = (Z + 2 * PAD, Y + 2 * PAD, X + 2 * PAD)
+        self._check_layout(shape)
+        self.strides = padded_strides(self.res)
+        if device is not None and data_format == "float32":
+            del data
+            self._store_rows(dr.gather(mi.Float, dr.detach(device), padding_index(self.res)), shape, 4)
+            return
         padded = np.pad(data if data_format == "float32" and data.dtype == np.float32 else self._encode(data),
                         PAD, mode="edge")
         if adopt is not None and data_format == "float32":
             adopt(padded)
         del data
-        self.strides = padded_strides(self.res)
         self._store(padded)
 
+    def _check_layout(self, shape) -> None:
+        """Refuse a padded grid of ``shape`` (Z + 6, Y + 6, X + 6) that the layout cannot hold (before it
+        is stored; :class:`rcq.volume.packed.PackedLookup`'s bricks)."""
+
     def _store(self, padded: np.ndarray) -> None:
-        """Put the padded, encoded (Z + 6, Y + 6, X + 6) host array on the device as ``self.array``
-        (:class:`rcq.volume.packed.PackedLookup` stores its own layout instead)."""
+        """Put the padded, encoded (Z + 6, Y + 6, X + 6) host array on the device (:meth:`_store_rows`)."""
+        shape, itemsize = padded.shape, padded.itemsize
         padded = padded.ravel()
         # 8- and 16-bit values are read as the 32-bit words that hold them:
         # CPUs have no 8- or 16-bit gather, and LLVM would split those into
         # one load per lane.
-        per_word = 4 // padded.itemsize
+        per_word = 4 // itemsize
         if per_word == 1:
-            self.array = mi.Float(padded)
+            rows = mi.Float(padded)
         else:
             words = np.zeros(-(-padded.size // per_word) * per_word, dtype=padded.dtype)
             words[:padded.size] = padded
-            self.array = mi.UInt32(words.view(np.uint32))
+            rows = mi.UInt32(words.view(np.uint32))
             del words
+        del padded
+        self._store_rows(rows, shape, itemsize)
+
+    def _store_rows(self, rows, shape, itemsize: int) -> None:
+        """The padded grid's rows on the device (``mi.Float``, or ``mi.UInt32`` words of 8- or 16-bit
+        codes), ``shape`` (Z + 6, Y + 6, X + 6), as ``self.array`` (:class:`rcq.volume.packed.PackedLookup`
+        reorders them into its own layout instead)."""
+        self.array = rows
+        dr.eval(self.array)
 
     @classmethod
     def attached(cls, array, res, wrap: str = "clamp", filter: str = "trilinear") -> "DataLookup":

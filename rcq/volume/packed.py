@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
-import numpy as np
 
 from rcq.errors import OptionError
 from rcq.volume.lookup import PAD, DataLookup, _stencil_gradient, corner_reader, trilinear_at
@@ -91,16 +90,23 @@ class PackedLookup(DataLookup):
     def corner_offsets(self):
         raise NotImplementedError("PackedLookup's corners are not constant offsets: use Grid.row_lookup()")
 
-    def _store(self, padded: np.ndarray) -> None:
+    def _check_layout(self, shape) -> None:
         if self.filter != "trilinear":
             raise OptionError(f"PackedLookup reads the trilinear filter only (got filter {self.filter!r}); "
                               "use DataLookup")
-        B = BRICK
-        shape = padded.shape  # (Z + 2 PAD, Y + 2 PAD, X + 2 PAD)
-        nb = [-(-s // B) for s in shape]
-        if B**3 * nb[0] * nb[1] * nb[2] >= 2**32:
+        nb = [-(-s // BRICK) for s in shape]
+        if BRICK**3 * nb[0] * nb[1] * nb[2] >= 2**32:
             raise OptionError(f"a {shape[2] - 2 * PAD}x{shape[1] - 2 * PAD}x{shape[0] - 2 * PAD} grid in "
-                              f"{B}^3 bricks has more voxels than 32-bit indices reach; crop or downsample it")
+                              f"{BRICK}^3 bricks has more voxels than 32-bit indices reach; crop or downsample it")
+
+    def _store(self, padded) -> None:
+        self._check_layout(padded.shape)  # before the rows go to the device
+        super()._store(padded)
+
+    def _store_rows(self, rows, shape, itemsize: int) -> None:
+        B = BRICK
+        # shape: (Z + 2 PAD, Y + 2 PAD, X + 2 PAD)
+        nb = [-(-s // B) for s in shape]
         self.bricks = (nb[2], nb[1], nb[0])
         #: per axis (x, y, z): the index step from one brick to the next
         self.brick_strides = (B**3, B**3 * nb[2], B**3 * nb[2] * nb[1])
@@ -108,9 +114,7 @@ class PackedLookup(DataLookup):
         # 32-bit words that hold them), and one kernel reorders them into bricks there (on the
         # host, a transposed copy would be a second host copy and single-threaded). Beyond the
         # padded grid the bricks hold edge copies, which no lookup reads.
-        super()._store(padded)
-        rows = self.array
-        per_word = 4 // padded.itemsize
+        per_word = 4 // itemsize
         bits = 32 // per_word
         Zp, Yp, Xp = shape
         w = dr.arange(mi.UInt32, B**3 * nb[0] * nb[1] * nb[2] // per_word)
