@@ -275,6 +275,11 @@ def set_variant(variant: str | None = None) -> str:
     try:
         mi.set_variant(variant)
     except Exception as exc:  # Dr.Jit raises ImportError/RuntimeError here
+        if mi.variant() == variant:  # the variant started; a variant callback failed (rcq's plugins' import)
+            raise BackendError(f"variant {variant!r} started, but loading the plugins for it failed: "
+                               f"{type(exc).__name__}: {str(exc).rstrip('. ')} (not a problem of the "
+                               f"{'GPU' if variant.startswith('cuda_') else 'libLLVM'}; RCQ_DEBUG=1 shows where)"
+                               ) from exc
         if variant.startswith("cuda_"):
             raise BackendError(no_cuda_message(variant, origin, str(exc))) from exc
         raise BackendError(f"could not start variant {variant!r}{origin}: {str(exc).rstrip('. ')}. "

@@ -347,3 +347,45 @@ def test_a_density_fit_step_pads_its_grid_on_the_device(monkeypatch):
     for (a, ga), (b, gb) in zip(now, before, strict=True):
         assert np.array_equal(a, b) and np.array_equal(ga, gb)
         assert np.abs(ga).max() > 0
+
+
+def test_a_plugin_that_fails_to_load_is_not_blamed_on_libllvm_or_the_gpu(monkeypatch):
+    """``rcq.set_variant("cuda_ad_rgb")`` (or any variant) where importing a plugin for it fails after
+    Mitsuba switched (a module-level error, a missing dependency: here a variant callback raising
+    ``ImportError: boom``). Before: "could not start variant 'llvm_ad_mono': boom. Dr.Jit's CPU
+    backend needs libLLVM 17 or newer ... apt-get install libllvm19", and on CUDA "needs an NVIDIA GPU
+    and its CUDA driver" on a machine that has both. Now: "variant 'llvm_ad_mono' started, but loading
+    the plugins for it failed: ImportError: boom (not a problem of the libLLVM; RCQ_DEBUG=1 shows
+    where)", the cause chained."""
+    import mitsuba as mi
+
+    from rcq import backend
+    from rcq.errors import BackendError
+
+    def boom(old, new):
+        raise ImportError("boom")
+
+    mi.detail.add_variant_callback(boom)
+    try:
+        with pytest.raises(BackendError) as info:
+            rcq.set_variant("llvm_ad_mono")
+    finally:
+        mi.detail.remove_variant_callback(boom)
+    msg = str(info.value)
+    assert "started, but loading the plugins for it failed: ImportError: boom" in msg, msg
+    assert "apt-get" not in msg and isinstance(info.value.__cause__, ImportError)
+    # the CUDA branch: a GPU found, the variant switched, a plugin failing (simulated: no GPU here)
+    monkeypatch.setattr(backend, "cuda_available", lambda: True)
+    state = {"variant": mi.variant()}
+
+    def switch(v):
+        state["variant"] = v
+        raise ImportError("boom")
+
+    monkeypatch.setattr(mi, "set_variant", switch)
+    monkeypatch.setattr(mi, "variant", lambda: state["variant"])
+    with pytest.raises(BackendError) as info:
+        backend.set_variant("cuda_ad_rgb")
+    assert "not a problem of the GPU" in str(info.value) and "NVIDIA GPU" not in str(info.value)
+    monkeypatch.undo()
+    rcq.set_variant("llvm_ad_rgb")
