@@ -1,6 +1,7 @@
 """Absorption tomography: recover a density grid from 5 views (Mitsuba's volume tutorial, absorbing).
 
 Run:  python examples/density_tomography.py [--iterations 40] [--integrator raycast|prbvolpath]
+      (RCQ_VARIANT=cuda_ad_rgb: on a GPU)
 
 1. A true grid (smooth blobs, 64^3) in a cube with a ``heterogeneous``
    medium of albedo 0 (it only absorbs), lit by a constant environment: a
@@ -30,7 +31,7 @@ import numpy as np
 
 import rcq
 
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant()  # $RCQ_VARIANT (cuda_ad_rgb on an NVIDIA GPU), else llvm_ad_rgb on the CPU
 import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 

@@ -1,6 +1,6 @@
 """Recover a transfer function from images, the Mitsuba way (DiffDVR's experiment, small).
 
-Run:  python examples/fit_tf.py [--res 64] [--iterations 80]
+Run:  python examples/fit_tf.py [--res 64] [--iterations 80]   (RCQ_VARIANT=cuda_ad_rgb: on a GPU)
 
 1. Load a scene whose integrator is ``raycast`` with a linear TF (here the
    bundled ``demo``: a blobby volume, six control points).
@@ -26,7 +26,7 @@ import numpy as np
 
 import rcq
 
-rcq.set_variant("llvm_ad_rgb")  # an AD variant: llvm_ad_rgb on a CPU, cuda_ad_rgb on an NVIDIA GPU
+rcq.set_variant()  # $RCQ_VARIANT (cuda_ad_rgb on an NVIDIA GPU), else llvm_ad_rgb on the CPU
 import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 

@@ -389,3 +389,24 @@ def test_a_plugin_that_fails_to_load_is_not_blamed_on_libllvm_or_the_gpu(monkeyp
     assert "not a problem of the GPU" in str(info.value) and "NVIDIA GPU" not in str(info.value)
     monkeypatch.undo()
     rcq.set_variant("llvm_ad_rgb")
+
+
+@pytest.mark.parametrize("example", ["fit_tf.py", "density_tomography.py"])
+def test_examples_take_the_variant_from_the_environment(example, tmp_path):
+    """``RCQ_VARIANT=cuda_ad_rgb python examples/fit_tf.py`` (as ``rcq`` takes ``$RCQ_VARIANT``).
+    Before: the examples set ``llvm_ad_rgb`` themselves and ran on the CPU whatever the environment
+    said. Now they call ``rcq.set_variant()``: ``$RCQ_VARIANT``, else llvm_ad_rgb; here, without a GPU,
+    the CUDA variant is refused with rcq's message before any work (``--iterations 0`` would have been
+    the argument error otherwise)."""
+    import os
+    import subprocess
+    import sys
+
+    from rcq import backend
+
+    if backend.cuda_available():
+        pytest.skip("a CUDA device is present")
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples", example)
+    r = subprocess.run([sys.executable, script, "--iterations", "0"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=300, env={**os.environ, "RCQ_VARIANT": "cuda_ad_rgb"})
+    assert r.returncode != 0 and "NVIDIA GPU" in r.stderr and "RCQ_VARIANT" in r.stderr, r.stderr[-1500:]
