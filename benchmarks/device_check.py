@@ -290,7 +290,34 @@ def _gridvolume_accel(variant: str, data) -> dict:
     for accel in (True, False):
         vol = mi.load_dict({"type": "gridvolume", "data": mi.TensorXf(data[..., None]), "accel": accel})
         vals.append(np.array(vol.eval_1(it), dtype=np.float64))
-    return {"max_abs_accel_vs_not": float(abs(vals[0] - vals[1]).max()), "max_value": float(abs(vals[1]).max())}
+    out = {"max_abs_accel_vs_not": float(abs(vals[0] - vals[1]).max()), "max_value": float(abs(vals[1]).max())}
+    # rcq reading a user's scene that leaves accel at true: a sharp 0/1 grid, rotated, checked against
+    # Mitsuba's lookup (rcq.volume.grid._check_against_mitsuba) and placed (rcq.volume.placement)
+    from rcq.volume.grid import find_grid
+
+    T = mi.ScalarTransform4f
+    sharp = (np.random.default_rng(3).uniform(size=(12, 12, 12)) > 0.5).astype(np.float32)
+    placed = {}
+    for accel in (True, False):
+        to_world = T().rotate([1, 2, 3], 25).translate([-1, -1, -1]).scale(2)
+        scene = mi.load_dict({"type": "scene", "cube": {
+            "type": "cube", "to_world": T().rotate([1, 2, 3], 25), "bsdf": {"type": "null"},
+            "interior": {"type": "heterogeneous", "albedo": 0.0, "sigma_t": {
+                "type": "gridvolume", "data": mi.TensorXf(sharp[..., None]), "accel": accel,
+                "to_world": to_world}}}})
+        try:
+            g = find_grid(scene)
+            placed[accel] = (np.array(g.to_local), g.filter, g.wrap, g.checked_alone)
+        except Exception as exc:  # reported, not raised: information
+            placed[accel] = f"{type(exc).__name__}: {exc}"[:300]
+    ok = all(isinstance(v, tuple) for v in placed.values())
+    out["rcq_reads_accel_true_scene"] = ok
+    if ok:
+        out["to_local_max_diff_accel_vs_not"] = float(abs(placed[True][0] - placed[False][0]).max())
+        out["filter_wrap_alone_accel_true"] = list(placed[True][1:])
+    else:
+        out["errors"] = {str(k): v for k, v in placed.items() if not isinstance(v, tuple)}
+    return out
 
 
 def _absorb_gradient(variant: str, mode: str):
@@ -910,7 +937,9 @@ def main(argv=None) -> int:
         r = _gridvolume_accel(V, small)
         out["info"].append({"gridvolume_accel": r})
         print(f"{V} gridvolume eval with accel=true against accel=false: max |difference| "
-              f"{r['max_abs_accel_vs_not']:.2e} (values up to {r['max_value']:.2f})", flush=True)
+              f"{r['max_abs_accel_vs_not']:.2e} (values up to {r['max_value']:.2f}); rcq reads a scene with "
+              f"accel=true: {r['rcq_reads_accel_true_scene']} "
+              f"({r.get('to_local_max_diff_accel_vs_not', r.get('errors'))})", flush=True)
         _save(out)
 
     def gradient_cost():

@@ -148,8 +148,11 @@ def test_device_check_dry_run_passes_and_writes_to_out(tmp_path):
     assert len(result["checks"]) >= 80 and not failed, failed
     assert result["timings"] and not result["skipped"]
     assert result["mode"] == "dry-run" and result["variant"] == result["reference"] == "llvm_ad_rgb"
-    assert result["info"] == [{"gridvolume_accel": {"max_abs_accel_vs_not": 0.0,
-                                                    "max_value": result["info"][0]["gridvolume_accel"]["max_value"]}}]
+    assert [list(i) for i in result["info"]] == [["gridvolume_accel"]]
+    accel = result["info"][0]["gridvolume_accel"]
+    assert accel["max_abs_accel_vs_not"] == 0.0 and accel["max_value"] > 0
+    # rcq reading a scene that leaves accel at true (tests/test_review35.py)
+    assert accel["rcq_reads_accel_true_scene"] is True and accel["to_local_max_diff_accel_vs_not"] == 0.0
     twins = [c for c in result["checks"] if "twin" in c]
     assert len(twins) >= 10 and all(c["max_abs_vs_twin"] <= 1e-4 for c in twins), twins
     assert f"{len(result['checks'])} of {len(result['checks'])} checks passed" in proc.stdout

@@ -410,3 +410,25 @@ def test_examples_take_the_variant_from_the_environment(example, tmp_path):
     r = subprocess.run([sys.executable, script, "--iterations", "0"], cwd=tmp_path, capture_output=True,
                        text=True, timeout=300, env={**os.environ, "RCQ_VARIANT": "cuda_ad_rgb"})
     assert r.returncode != 0 and "NVIDIA GPU" in r.stderr and "RCQ_VARIANT" in r.stderr, r.stderr[-1500:]
+
+
+def test_device_check_reports_whether_rcq_reads_an_accel_true_scene():
+    """``python benchmarks/device_check.py`` (the prepared GPU check), section "gridvolume accel". Before:
+    it printed how far Mitsuba's accel=true lookup is from accel=false, not whether rcq can read a user's
+    scene that leaves accel at true on that device (its check against Mitsuba's lookup, its placement
+    through Mitsuba's AD). Now it also loads a rotated sharp 0/1 grid with accel true and false through
+    rcq.volume.grid.find_grid and reports whether both load and how far the placements differ; on LLVM
+    both load, placements equal (0.0), trilinear/clamp found alone."""
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
+    try:
+        import device_check
+        from common import sphere_density
+    finally:
+        sys.path.pop(0)
+    r = device_check._gridvolume_accel("llvm_ad_rgb", sphere_density(16))
+    assert r["max_abs_accel_vs_not"] == 0.0 and r["rcq_reads_accel_true_scene"] is True, r
+    assert r["to_local_max_diff_accel_vs_not"] == 0.0 and r["filter_wrap_alone_accel_true"] == ["trilinear", "clamp",
+                                                                                             True]
