@@ -308,7 +308,8 @@ def test_a_density_fit_step_pads_its_grid_on_the_device(monkeypatch):
     round trip per step; on LLVM at 160^3 the host part of the rebinding took 71 ms of a 0.77 s step
     (64^2, profile). Now the lookup is gathered from the tensor on the device (no ``np.pad``, nothing
     uploaded; 56 ms of the rebinding left here, mostly the host copy that the NaN check, the skip
-    blocks and the float64 twins read); images and gradients bit for bit the host path's."""
+    blocks and the float64 twins read); images bit for bit the host path's, gradients to float32
+    rounding (see below)."""
     import drjit as dr
     import mitsuba as mi
 
@@ -345,7 +346,11 @@ def test_a_density_fit_step_pads_its_grid_on_the_device(monkeypatch):
 
     now, before = run(True), run(False)
     for (a, ga), (b, gb) in zip(now, before, strict=True):
-        assert np.array_equal(a, b) and np.array_equal(ga, gb)
+        # the image bit for bit; the gradients to float32 rounding: they differed in 3 of about 12 runs of
+        # this test under load (not in 20 repeated script runs of either path, which agree bit for bit):
+        # taken for the backward's scatter-adds summing in the order the threads reach them
+        assert np.array_equal(a, b)
+        assert np.abs(ga - gb).max() <= 1e-5 * np.abs(gb).max(), (np.abs(ga - gb).max(), np.abs(gb).max())
         assert np.abs(ga).max() > 0
 
 
