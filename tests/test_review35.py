@@ -437,3 +437,49 @@ def test_device_check_reports_whether_rcq_reads_an_accel_true_scene():
     assert r["max_abs_accel_vs_not"] == 0.0 and r["rcq_reads_accel_true_scene"] is True, r
     assert r["to_local_max_diff_accel_vs_not"] == 0.0 and r["filter_wrap_alone_accel_true"] == ["trilinear", "clamp",
                                                                                              True]
+
+
+def test_compare_on_cuda_warns_of_gridvolumes_left_at_accel_true(tmp_path, monkeypatch):
+    """``rcq compare my_scene.xml --variant cuda_ad_rgb`` with the user's own XML, whose gridvolume does
+    not say ``accel`` (Mitsuba's default: true). Before: silent, and volpath's reference read the grid
+    through the texture unit's 8-bit weights, a disagreement that is not raycast's. Now a warning names
+    how many gridvolumes (included XMLs too; ``$name`` values filled) and the line to add; the bundled
+    scenes count 0; LLVM says nothing. (The variant faked in compare alone: no GPU.)"""
+    import os
+    import types
+    import warnings
+
+    from rcq.analysis import compare
+    from rcq.io.scene import accelerated_gridvolumes
+
+    folder = os.path.dirname(rcq.scenes.__file__)
+    assert [accelerated_gridvolumes(os.path.join(folder, n), {}) for n in rcq.scenes.names()] == [0] * len(
+        rcq.scenes.names())
+    path = rcq.scenes.path("absorb.xml", out_dir=str(tmp_path))
+    text = open(path).read()
+    mine = tmp_path / "mine.xml"
+    mine.write_text(text.replace('<boolean name="accel" value="false"/>', ""))
+    assert accelerated_gridvolumes(str(mine), {}) == 1
+    byname = tmp_path / "byname.xml"
+    flag, res = '<boolean name="accel" value="false"/>', '<default name="res"'
+    byname.write_text(text.replace(flag, flag.replace("false", "$accel"))
+                      .replace(res, '<default name="accel" value="true"/>\n    ' + res, 1))
+    assert accelerated_gridvolumes(str(byname), {}) == 1 and accelerated_gridvolumes(str(byname),
+                                                                                    {"accel": "false"}) == 0
+
+    class Stop(Exception):
+        pass
+
+    def stop(scene):
+        raise Stop
+
+    monkeypatch.setattr(compare, "_check_comparable", stop)
+    for variant, warned in (("cuda_ad_rgb", True), ("llvm_ad_rgb", False)):
+        monkeypatch.setattr(compare, "mi", types.SimpleNamespace(variant=lambda v=variant: v))
+        with warnings.catch_warnings(record=True) as seen, pytest.raises(Stop):
+            warnings.simplefilter("always")
+            compare.run_compare(str(mine), str(tmp_path / "out"), res=8)
+        hits = [str(w.message) for w in seen if "leave accel at true" in str(w.message)]
+        assert bool(hits) == warned, hits
+        if warned:
+            assert "1 gridvolume(s)" in hits[0] and '<boolean name="accel" value="false"/>' in hits[0]

@@ -270,6 +270,15 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
 
     defines = {k: str(v) for k, v in (defines or {}).items()}
     scene = load_scene_with(scene_path, defines, size=res)  # the film set directly where no res default
+    if mi.variant().startswith("cuda_"):
+        from rcq.io.scene import accelerated_gridvolumes
+
+        n = accelerated_gridvolumes(scene_path, defines)
+        if n:  # volpath's reference would read the grid through the texture unit's 8-bit weights
+            warnings.warn(f"compare: {n} gridvolume(s) of {scene_path} leave accel at true (Mitsuba's default): on "
+                          f"{mi.variant()} volpath reads them through the texture unit's 8-bit interpolation "
+                          "weights, rcq in float32; add <boolean name=\"accel\" value=\"false\"/> to each for a "
+                          "float32 reference", stacklevel=3)
     _check_comparable(scene)
     # the agreement checks the scene's own raycast (its XML options; f = 16 and no early termination where
     # it sets neither), with --raycast on top

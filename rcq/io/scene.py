@@ -193,6 +193,36 @@ def _named_files(root, values: dict, folders: list[str], out: list[str], seen: s
             _named_files(inner, inner_values, [folders[0]] + ([here] if here != folders[0] else []), out, seen)
 
 
+def accelerated_gridvolumes(path: str, defaults: dict) -> int:
+    """How many gridvolumes of the scene (its XML and the XMLs it includes) leave ``accel`` at
+    Mitsuba's default, true, or set it true: on CUDA those interpolate in the texture unit (8-bit weights)."""
+    import re
+
+    root = _root(path)
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in defaults.items()})
+    roots = [root] + [r for r in (_parsed(f) for f in scene_files(path, defaults)
+                                  if f.lower().endswith(".xml") and os.path.isfile(f)) if r is not None]
+    count = 0
+    for r in roots:
+        for vol in r.iter("volume"):
+            if vol.get("type") != "gridvolume":
+                continue
+            flags = [re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), b.get("value", ""))
+                     for b in vol.findall("boolean") if b.get("name") == "accel"]
+            count += not flags or flags[-1].strip().lower() != "false"
+    return count
+
+
+def _parsed(path: str):
+    import xml.etree.ElementTree as ET
+
+    try:
+        return ET.parse(path).getroot()
+    except (ET.ParseError, OSError):
+        return None
+
+
 def load_scene(path: str, **defaults):
     """``mi.load_file`` with checks first (the file, its ``-D`` names, its ``.vol`` grids) and clean errors."""
     return load_scene_with(path, defaults)
