@@ -320,6 +320,12 @@ def test_a_density_fit_step_pads_its_grid_on_the_device(monkeypatch):
     start = (rng.random((12, 12, 12)) * 2).astype(np.float32)
     steps = [(rng.random((12, 12, 12)) * 2).astype(np.float32) for _ in range(2)]
 
+    real_pad = np.pad
+
+    def pad(a, *args, **kw):  # the grid's values padded on the host (the gradient's index map may be)
+        assert not np.issubdtype(np.asarray(a).dtype, np.floating), "np.pad of the grid's values"
+        return real_pad(a, *args, **kw)
+
     def run(device_path: bool):
         if not device_path:
             monkeypatch.setattr(gridmod, "_device_values", lambda t: None)
@@ -334,7 +340,7 @@ def test_a_density_fit_step_pads_its_grid_on_the_device(monkeypatch):
             params.update()
             if device_path:
                 with monkeypatch.context() as m:
-                    m.setattr(np, "pad", lambda *a, **k: (_ for _ in ()).throw(AssertionError("np.pad")))
+                    m.setattr(np, "pad", pad)
                     img = mi.render(scene, params, seed=0)
                     dr.backward(dr.mean(img))
             else:
@@ -483,3 +489,24 @@ def test_compare_on_cuda_warns_of_gridvolumes_left_at_accel_true(tmp_path, monke
         assert bool(hits) == warned, hits
         if warned:
             assert "1 gridvolume(s)" in hits[0] and '<boolean name="accel" value="false"/>' in hits[0]
+
+
+def test_a_plain_render_keeps_no_padding_index(tmp_path):
+    """A scene loaded and rendered without gradients (``mi.render(mi.load_file("absorb.xml"))``). With the
+    lookup gathered from the device tensor through :func:`padding_index`, that index (4 bytes per padded
+    voxel, 0.5 GiB for a 512^3 grid) stayed cached on the device after every load, gradients or not. Now the
+    lookup's gather computes each padded element's voxel in its kernel (:func:`padded_gather`): nothing is
+    kept, and the padded values are NumPy's edge padding bit for bit (shapes with one-voxel axes too)."""
+    import mitsuba as mi
+
+    from rcq.volume import lookup
+    from tests.conftest import grid_scene
+
+    for shape in ((7, 10, 13), (1, 1, 1), (1, 5, 2)):
+        d = np.random.default_rng(1).random(shape).astype(np.float32)
+        got = np.array(lookup.padded_gather(mi.Float(d.ravel()), shape[::-1]))
+        assert np.array_equal(got, np.pad(d, lookup.PAD, mode="edge").ravel())
+    lookup._PADDING_INDEX.clear()
+    scene = mi.load_dict(grid_scene(np.random.default_rng(2).random((9, 9, 9)), env=[1, 1, 1], res=(8, 8)))
+    assert np.array(mi.render(scene, seed=0)).min() < 0.9
+    assert lookup._PADDING_INDEX == {}

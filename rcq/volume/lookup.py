@@ -248,6 +248,22 @@ def padding_index(res):
     return _PADDING_INDEX[key]
 
 
+def padded_gather(array, res):
+    """The edge-padded grid of ``array`` (``mi.Float``, flat (Z, Y, X) order, ``res`` = (X, Y, Z)) gathered
+    on the device, detached: the index of each padded element's voxel is computed in the gather's kernel
+    (clamped, as NumPy's edge padding and :func:`padding_index`), so no index array is made or kept."""
+    X, Y, Z = (int(n) for n in res)
+    Xp, Yp, Zp = X + 2 * PAD, Y + 2 * PAD, Z + 2 * PAD
+    p = dr.arange(mi.UInt32, Xp * Yp * Zp)
+    x, y, z = p % Xp, (p // Xp) % Yp, p // (Xp * Yp)
+
+    def clamp(c, n):  # c - PAD clipped to [0, n - 1], in unsigned arithmetic
+        return dr.minimum(dr.maximum(c, PAD) - PAD, n - 1)
+
+    index = (clamp(z, Z) * Y + clamp(y, Y)) * X + clamp(x, X)
+    return dr.gather(mi.Float, dr.detach(array), index)
+
+
 def fold_padding(padded, res):
     r"""The adjoint of the edge padding: per voxel of the (Z, Y, X) grid of ``res`` = (X, Y, Z), the sum of
     the elements of ``padded`` (``mi.Float``, the padded grid flat) that copy it (:func:`padding_index`).
@@ -316,8 +332,8 @@ class DataLookup:
 
         ``device``: the same values as ``data``, already on the device (``mi.Float``, flat (Z, Y, X) order:
         the array of ``mi.traverse``'s ``sigma_t.data``). With ``data_format`` float32 the padded rows are
-        then a gather of it through the padding's index map (:func:`padding_index`: the same values as
-        NumPy's edge padding, bit for bit), made on the device: no padded host copy, nothing copied from
+        then a gather of it (:func:`padded_gather`: the same values as NumPy's edge padding, bit for
+        bit), made on the device: no padded host copy, nothing copied from
         the host to the device (a fit's every step on CUDA), ``adopt`` not called. ``data`` is still read
         on the host for the checks of the other formats.
 
@@ -363,7 +379,7 @@ class DataLookup:
         self.strides = padded_strides(self.res)
         if device is not None and data_format == "float32":
             del data
-            self._store_rows(dr.gather(mi.Float, dr.detach(device), padding_index(self.res)), shape, 4)
+            self._store_rows(padded_gather(device, self.res), shape, 4)
             return
         padded = np.pad(data if data_format == "float32" and data.dtype == np.float32 else self._encode(data),
                         PAD, mode="edge")
