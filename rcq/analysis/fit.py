@@ -545,11 +545,17 @@ def write_outputs(res: FitResult, folder: str, *, tf_points: np.ndarray | None =
     out["loss"] = os.path.join(folder, "loss.png")
     loss_plot(res, out["loss"])
     out["json"] = os.path.join(folder, "fit.json")
-    with open(out["json"], "w", encoding="utf-8") as fh:
-        json.dump({"keys": res.keys, "loss": res.loss, "psnr_db": res.psnr_db, "flip": res.flip,
-                   "seconds": res.seconds, "extra": res.extra, "iterations": len(res.loss),
-                   "interrupted": res.interrupted,
-                   "seconds_per_iteration": res.seconds_per_iteration()}, fh, indent=1)
+    from rcq.analysis.study import finite_json
+
+    notes: dict = {}  # strict JSON (review31: an exact match's PSNR was written as Infinity, not JSON)
+    table = finite_json({"keys": res.keys, "loss": res.loss, "psnr_db": res.psnr_db, "flip": res.flip,
+                         "seconds": res.seconds, "extra": res.extra, "iterations": len(res.loss),
+                         "interrupted": res.interrupted,
+                         "seconds_per_iteration": res.seconds_per_iteration()}, notes)
+    if notes:
+        table["non_finite"] = notes  # each null that was Infinity (a PSNR of an exact match) or NaN, by path
+    with io.atomic_path(out["json"], ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(table, fh, indent=1, allow_nan=False)
     return out
 
 

@@ -735,9 +735,22 @@ def _difference(record: dict, img, prev_img, out_dir: str, map_it: bool = True, 
     return diff_thumbnail(d) if map_it else None
 
 
+#: what a null in a sweep's results.json may stand for (review31: an image with an Inf pixel made its
+#: difference NaN, and the file held NaN, which is not JSON: as the study's, review26)
+NON_FINITE_NOTE = ("JSON has no Infinity or NaN: a non-finite number (a difference or error of an image "
+                   "with Inf or NaN pixels) is written as null, and 'non_finite' names each such value by "
+                   "its path and says what it was")
+
+
 def _write_tables(result: SweepResult, out_dir: str) -> None:
+    from rcq.analysis.study import finite_json
+
+    notes: dict = {}
+    table = finite_json(result.to_json(), notes)
+    if notes:
+        table["non_finite"], table["note"] = notes, NON_FINITE_NOTE
     with io.atomic_path(os.path.join(out_dir, "results.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(result.to_json(), fh, indent=2)
+        json.dump(table, fh, indent=2, allow_nan=False)
     names = [n for n, _ in result.params]
     cols = names + ["seconds", "first_s", "kept", "max_abs_diff", "mean_abs_diff", "pixels_over_1_255", "diff_to",
                     "rmse_vs_reference", "max_abs_vs_reference", "medium_share", "mean_abs_diff_medium",
