@@ -4,6 +4,9 @@ and folders."""
 from __future__ import annotations
 
 import json
+import os
+
+import pytest
 
 
 def _strict(text: str):
@@ -61,3 +64,51 @@ def test_a_fits_json_is_strict_json_when_it_matches_its_target_exactly(tmp_path)
     table = _strict(open(out["json"], encoding="utf-8").read())
     assert table["psnr_db"] == [None, 60.0] and table["non_finite"] == {"psnr_db/0": "Infinity"}, table
     assert table["loss"] == [0.0, 1e-6] and table["iterations"] == 2
+
+
+def _own_iso(tmp_path):
+    """The bundled iso scene as a user's own: ``mine.xml`` and its volume ``mine.vol`` in ``tmp_path``."""
+    import shutil
+
+    import rcq.scenes
+
+    bundled = rcq.scenes.path("iso.xml")
+    shutil.copy(os.path.join(os.path.dirname(bundled), "data", "iso.vol"), tmp_path / "mine.vol")
+    text = open(bundled, encoding="utf-8").read().replace('value="data/iso.vol"', 'value="mine.vol"')
+    assert "mine.vol" in text
+    (tmp_path / "mine.xml").write_text(text)
+    return tmp_path / "mine.xml", tmp_path / "mine.vol"
+
+
+def test_a_volume_edited_during_its_sweep_stops_the_sweep_as_an_edited_xml_does(tmp_path):
+    """A user's ``rcq sweep mine.xml --param samples_per_voxel=1,2,4 -o out`` while they rewrite ``mine.vol``
+    (the volume the XML loads: here every value scaled by 0.9 after the first render). Before, only an edit
+    of the XML stopped the sweep: the renders after the volume's edit were of the new data (3 records, the
+    first's key with the old volume's digest, the others' with the new one's) in one table and contact
+    sheet, without a word. Now the sweep stops before writing the first render of the new data:
+    ``'mine.vol' (a file 'mine.xml' loads) changed while the command ran ...``, 1 of 3 stored; the rerun
+    renders all 3 again (their keys are of the new volume)."""
+    import numpy as np
+
+    from rcq.analysis.sweep import run_sweep
+    from rcq.errors import SceneError
+
+    mine, vol = _own_iso(tmp_path)
+    raw = vol.read_bytes()
+    out, edited = tmp_path / "out", []
+
+    def edit_after_the_first(line):
+        if line.startswith("[1/3]") and not edited:
+            head = 48  # the .vol header: the float32 values follow
+            values = np.frombuffer(raw[head:], np.float32) * np.float32(0.9)
+            vol.write_bytes(raw[:head] + values.tobytes())
+            edited.append(line)
+
+    params = [("samples_per_voxel", ["1", "2", "4"])]
+    with pytest.raises(SceneError, match="'mine.vol' .*changed while the command ran"):
+        run_sweep(str(mine), params, str(out), defines={"res": "16"}, spp=1, progress=edit_after_the_first)
+    assert edited and len([n for n in os.listdir(out) if n.startswith("samples_per_voxel-") and
+                           n.endswith(".json")]) == 1
+    res = run_sweep(str(mine), params, str(out), defines={"res": "16"}, spp=1, progress=lambda line: None)
+    assert [r["kept"] for r in res.records] == [False] * 3
+    assert len({r["key"]["files"]["mine.vol"] for r in res.records}) == 1

@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcq.analysis.provenance import differences, digest, render_key
-from rcq.errors import Interrupted, OptionError, RcqError, interruption, no_space
+from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, no_space
 from rcq.io import images as io
 from rcq.io.scene import check_scene, load_scene_with, render, scene_defaults
 from rcq.options import BY_NAME
@@ -504,6 +504,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     # process, that the file is not edited during the sweep (review26: the images after an edit were of the
     # new scene, beside those of the old in one sheet)
     sha = file_digest(scene_path)  # the scene as it was at the start (before it is checked)
+    data = _data_digests(scene_path, params, defines, reference)  # and the files it loads (review31)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     serial = workers is None and not scheduler
     try:  # in this process, the scenes checked are the ones rendered
@@ -538,6 +539,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 ref_exr, ref_rec = os.path.join(out_dir, "reference.exr"), os.path.join(out_dir, "reference.json")
                 old_ref = _stored(ref_exr, ref_rec)
                 _, out = next(ex.run(render_combination, [spec(dict(reference), (old_ref or {}).get("key"))]))
+                _unchanged(scene_path, data, out["key"])
                 unreadable = None
                 if "img" not in out:
                     try:
@@ -565,6 +567,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 starting = lambda i: bar.set_postfix_str(config_name(configs[i]))  # noqa: E731
                 for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
                     config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
+                    _unchanged(scene_path, data, key)  # before anything of it is written
                     exr, rec_path = paths[i]
                     img = out.pop("img", None)  # held only until written: the tables and sheet re-read each image
                     unreadable = _damaged(exr, os.path.join(out_dir, name + ".png")) if img is None else None
@@ -640,6 +643,32 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                           "sheet not all written: run the same command again to write them (every render is kept)"
                           ) from exc
     return result
+
+
+def _data_digests(scene_path: str, params, defines: dict, reference) -> dict:
+    """The content (SHA-256) of every file the sweep's scenes load (a volume, a TF file, an include), by its
+    name as a render's key has it (relative to the scene's folder), at the start of the sweep."""
+    from rcq.analysis.provenance import file_digest
+    from rcq.io.scene import scene_files
+
+    folder = os.path.dirname(os.path.abspath(scene_path))
+    configs = [dict(zip([n for n, _ in params], v, strict=True)) for v in itertools.product(*(v for _, v in params))]
+    paths = {}
+    for d in {_defs_key(_split(c, defines)[0]) for c in configs + ([dict(reference)] if reference else [])}:
+        for f in scene_files(scene_path, dict(d)):
+            paths.setdefault(os.path.relpath(f, folder), f)
+    return {rel: file_digest(f) for rel, f in paths.items()}
+
+
+def _unchanged(scene_path: str, data: dict, key: dict) -> None:
+    """Refuse a render (or a kept image's key) that read a scene's file with other content than at the start
+    (review31: a volume edited during the sweep was rendered after the edit, beside the earlier images of
+    it, without a word; only the XML's edit stopped the sweep)."""
+    for rel, sha in (key.get("files") or {}).items():
+        if rel in data and sha != data[rel]:
+            raise SceneError(f"{rel!r} (a file {os.path.basename(scene_path)!r} loads) changed while the command "
+                             "ran (its content is not what it was at the start): the renders so far are of its "
+                             "earlier content; run the command again to resume (those are rendered again)")
 
 
 def time_left(elapsed: float, done: int, total: int) -> str:
