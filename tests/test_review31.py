@@ -112,3 +112,47 @@ def test_a_volume_edited_during_its_sweep_stops_the_sweep_as_an_edited_xml_does(
     res = run_sweep(str(mine), params, str(out), defines={"res": "16"}, spp=1, progress=lambda line: None)
     assert [r["kept"] for r in res.records] == [False] * 3
     assert len({r["key"]["files"]["mine.vol"] for r in res.records}) == 1
+
+
+def test_a_killed_runs_temporary_files_are_removed_by_the_next_run_but_not_a_running_ones(tmp_path):
+    """``rcq sweep ... -o out`` killed (SIGKILL, a power cut, the OOM killer) while writing an image, and
+    ``rcq compare ... -o out`` killed while staging its outputs: before, the temporary ``.rcq-*.exr`` file
+    and the ``.rcq-staged-*/`` folder stayed in ``out`` for good (2 entries here, every rerun leaving them,
+    one more per kill), and a sweep into that folder was refused ("holds a sweep of (an unrecorded scene)",
+    as if the temporary EXR were a sweep's image). Now the next run's first write into the folder removes
+    those whose process (on this machine) no longer runs: 0 left; the temporary file of a process still
+    writing there (a second run into the same folder) is left alone."""
+    import signal
+    import subprocess
+    import sys
+
+    import rcq.scenes
+    from rcq.analysis.sweep import run_sweep
+
+    out = tmp_path / "out"
+    out.mkdir()
+    killed = ("import os, signal, sys\nfrom rcq.io.images import atomic_path, staged\n"
+              "with atomic_path(os.path.join(sys.argv[1], 'a.exr'), '.exr') as tmp:\n"
+              "    open(tmp, 'wb').write(b'half an image')\n"
+              "    with staged(sys.argv[1]) as put:\n"
+              "        open(put('compare.csv'), 'w').write('half a table')\n"
+              "        os.kill(os.getpid(), signal.SIGKILL)\n")
+    p = subprocess.run([sys.executable, "-c", killed, str(out)], cwd=tmp_path, capture_output=True, text=True)
+    assert p.returncode == -signal.SIGKILL, p.stderr
+    left = sorted(n for n in os.listdir(out) if n.startswith(".rcq-"))
+    assert len(left) == 2, left
+    running = ("import os, sys, time\nfrom rcq.io.images import atomic_path\n"
+               "with atomic_path(os.path.join(sys.argv[1], 'b.exr'), '.exr') as tmp:\n"
+               "    print(os.path.basename(tmp), flush=True)\n"
+               "    time.sleep(120)\n")
+    live = subprocess.Popen([sys.executable, "-c", running, str(out)], cwd=tmp_path, stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        theirs = live.stdout.readline().strip()
+        assert theirs.startswith(".rcq-") and (out / theirs).exists()
+        run_sweep(rcq.scenes.path("iso.xml"), [("samples_per_voxel", ["1"])], str(out), defines={"res": "8"},
+                  spp=1, progress=lambda line: None)
+        assert sorted(n for n in os.listdir(out) if n.startswith(".rcq-")) == [theirs]
+    finally:
+        live.kill()
+        live.wait()

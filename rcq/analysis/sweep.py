@@ -351,7 +351,8 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
                     held = json.load(fh).get("scene")
             except (OSError, ValueError, AttributeError):
                 held = "(unreadable sweep.json)"
-        elif any(n.endswith((".exr", ".json")) or n in _TABLES for n in os.listdir(out_dir)):
+        elif any((n.endswith((".exr", ".json")) or n in _TABLES) and not n.startswith(".rcq-")
+                 for n in os.listdir(out_dir)):  # rcq's own temporary files claim nothing
             held = "(an unrecorded scene)"
         if held is not None and held != here:
             if not fresh:

@@ -8,6 +8,7 @@ truncated image under the final name.
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 from contextlib import contextmanager
 
@@ -37,13 +38,75 @@ def refuse_file_above(path: str) -> None:
         folder = parent
 
 
+def _host() -> str:
+    """Six hex digits of this machine's name: a temporary file's owner is its process on this machine."""
+    import hashlib
+    import socket
+
+    return hashlib.sha256(socket.gethostname().encode("utf-8", "surrogateescape")).hexdigest()[:6]
+
+
+def temp_prefix(kind: str = "") -> str:
+    """The name a temporary file or folder of this process starts with: ``.rcq-[KIND-]PID-HOST-``, so that a
+    later run can tell one left by a process that no longer runs (killed: SIGKILL, a power cut) from one a
+    running process is writing (:func:`remove_stale`)."""
+    return f".rcq-{kind + '-' if kind else ''}{os.getpid()}-{_host()}-"
+
+
+_OWNED = re.compile(r"^\.rcq-(?:[a-z]+-)?(\d+)-([0-9a-f]{6})-")
+_CLEANED: set = set()  # the folders this process has cleaned (once each)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):  # another user's process: alive
+        return True
+    return True
+
+
+def remove_stale(folder: str) -> list[str]:
+    """Remove the temporary files and folders rcq left in ``folder`` when its process was killed (review31: a
+    sweep killed while writing left its ``.rcq-*.exr`` there for good): those named by :func:`temp_prefix`
+    whose process ran on this machine and no longer runs. Another machine's (a shared folder) and a running
+    process's are left alone. Once per folder per process; returns the names removed."""
+    import shutil
+
+    folder = os.path.abspath(folder)
+    if folder in _CLEANED:
+        return []
+    _CLEANED.add(folder)
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return []
+    host, gone = _host(), []
+    for name in names:
+        m = _OWNED.match(name)
+        if not m or m.group(2) != host or int(m.group(1)) == os.getpid() or _alive(int(m.group(1))):
+            continue
+        full = os.path.join(folder, name)
+        try:
+            if os.path.isdir(full) and not os.path.islink(full):
+                shutil.rmtree(full)
+            else:
+                os.unlink(full)
+            gone.append(name)
+        except OSError:
+            continue  # a read-only folder, or removed meanwhile: left as it is
+    return gone
+
+
 @contextmanager
 def atomic_path(path: str, suffix: str):
     """Yield a temporary path beside ``path``; rename it over ``path`` on success."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     refuse_folder(path)
-    fd, tmp = tempfile.mkstemp(prefix=".rcq-", suffix=suffix, dir=folder)
+    remove_stale(folder)
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=suffix, dir=folder)
     os.close(fd)
     try:
         yield tmp
@@ -72,7 +135,8 @@ def staged(out_dir: str):
     def put(name: str) -> str:
         if not stage:
             os.makedirs(out_dir, exist_ok=True)
-            stage.append(tempfile.mkdtemp(prefix=".rcq-staged-", dir=out_dir))
+            remove_stale(out_dir)
+            stage.append(tempfile.mkdtemp(prefix=temp_prefix("staged"), dir=out_dir))
         return os.path.join(stage[0], name)
 
     try:

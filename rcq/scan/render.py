@@ -260,7 +260,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             written[0] += 1
 
     where = None if serial else os.path.dirname(os.path.abspath(out))
-    with _movie_kept(out, n, store), tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp, \
+    with _movie_kept(out, n, store), _orbit_folder(where) as tmp, \
             movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
         kept = store.open(_orbit_key(xml, raycast, s.spp, looks), n, progress)
@@ -309,6 +309,16 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     store.remove()  # the movie is in place
     return {"frames": n, "seconds": seconds, "output": out, "images": frames, "azimuths": angles,
             "distance": dist, "kept": len(kept)}
+
+
+def _orbit_folder(where: str | None):
+    """The temporary folder of an orbit's scene (beside the movie for a cluster's workers), named as rcq's
+    own (:func:`rcq.io.images.temp_prefix`): one a killed orbit left is removed by the next run there."""
+    from rcq.io.images import remove_stale, temp_prefix
+
+    if where is not None:
+        remove_stale(where)
+    return tempfile.TemporaryDirectory(prefix=temp_prefix("orbit"), dir=where)
 
 
 @contextlib.contextmanager
