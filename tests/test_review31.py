@@ -156,3 +156,38 @@ def test_a_killed_runs_temporary_files_are_removed_by_the_next_run_but_not_a_run
     finally:
         live.kill()
         live.wait()
+
+
+def test_an_orbits_time_left_is_at_the_pace_of_the_frames_after_the_first(tmp_path, monkeypatch):
+    """``rcq render anatomical.nii -o turn.mp4 --orbit 12``: the first frame loads the scene and compiles the
+    kernel, the others reuse it. Measured at 128^2: frame 1 at 1.11 s said "about 12 s left", frame 6 "about
+    1 s left"; the other 11 took 0.44 s in all. The pace counted the first frame's compilation in every
+    frame. Now frame 1's estimate is said to be an upper bound ("at most about"), and from frame 2 on the
+    pace is that of the frames since the first. Here on a clock of the test's: a first frame of 60 s, then
+    1 s each: before, frame 2 said "about 5 min left" (61 s over 2 frames, times 10); now "about 10 s"."""
+    import numpy as np
+
+    from rcq.scan import prepare
+    from rcq.scan import render as scan_render
+
+    clock = [0.0]
+
+    def turn(scene, params, look, spp):
+        clock[0] += 60.0 if clock[0] == 0 else 1.0
+        return np.zeros((16, 16, 3), np.uint8), 60.0 if clock[0] == 60 else 1.0
+
+    monkeypatch.setattr(scan_render, "_turn", turn)
+    monkeypatch.setattr(scan_render, "time", type("Clock", (), {"perf_counter": staticmethod(lambda: clock[0])}))
+    lines = []
+    prep = prepare(_anatomical(), res=16)
+    scan_render.render_orbit(prep, str(tmp_path / "turn.mp4"), 12, progress=lines.append, keep_frames=False)
+    frames = [line for line in lines if line.startswith("frame ")]
+    assert frames[0].endswith("at most about 11 min left"), frames[0]
+    assert frames[1].endswith("about 10 s left") and frames[6].endswith("about 5 s left"), frames
+
+
+def _anatomical():
+    import importlib.util
+
+    return os.path.join(os.path.dirname(importlib.util.find_spec("nibabel").origin), "tests", "data",
+                        "anatomical.nii")

@@ -292,9 +292,14 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
                     if progress:
                         from rcq.analysis.sweep import time_left
 
-                        made = sum(1 for t in seconds if t is not None) - len(kept)
-                        progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s"
-                                 f"{time_left(time.perf_counter() - t0, made, len(todo))}")
+                        made, now = sum(1 for t in seconds if t is not None) - len(kept), time.perf_counter()
+                        if made == 1:  # with the scene's load and the kernel's compilation: an upper bound
+                            t_first = now
+                            left = time_left(now - t0, 1, len(todo)).replace(", about", ", at most about")
+                        else:  # at the pace of the frames since the first (review31: the first's compilation
+                            # was counted in every frame's pace, 12 s left said after frame 1 of 12, 0.4 s taken)
+                            left = time_left(now - t_first, made - 1, len(todo) - 1)
+                        progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s{left}")
         except BaseException as exc:  # Ctrl-C, a full disk: the frames made are kept for a rerun
             from rcq.errors import Interrupted, interruption, no_space
 
