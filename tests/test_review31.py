@@ -191,3 +191,36 @@ def _anatomical():
 
     return os.path.join(os.path.dirname(importlib.util.find_spec("nibabel").origin), "tests", "data",
                         "anatomical.nii")
+
+
+def test_ctrl_c_in_a_terminal_stops_a_sweep_on_workers_with_rcqs_lines_alone(tmp_path):
+    """``rcq sweep iso --param samples_per_voxel=... -o out --workers 1`` stopped by Ctrl-C in its terminal
+    (SIGINT to the whole process group: the Dask worker too). Before: after the interrupt the command waited
+    3.6 to 4.9 s without a word (measured: Dask stops a busy worker within 0.8 of its 5 s timeout, then kills
+    it), and stderr held the worker's 30-line ``KeyboardInterrupt`` traceback above rcq's line. Now the
+    workers leave Ctrl-C to the command (they ignore SIGINT; the command stops them), and stderr says what
+    it waits for: ``rcq: stopping the Dask worker (a render under way is stopped within about 5 s) ...``,
+    then ``rcq: interrupted: ...`` (exit 130), no traceback."""
+    import signal
+    import subprocess
+    import sys
+
+    import rcq.scenes
+
+    values = ",".join(f"{1 + i / 8:g}" for i in range(40))
+    cmd = [sys.executable, "-m", "rcq", "sweep", rcq.scenes.path("iso.xml"), "--param", f"samples_per_voxel={values}",
+           "-D", "res=48", "--spp", "4", "-o", str(tmp_path / "out"), "--workers", "1"]
+    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        first = p.stdout.readline()
+        assert first.startswith("[1/40]"), (first, p.stderr.read() if p.poll() is not None else "")
+        os.killpg(p.pid, signal.SIGINT)
+        out, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, (p.returncode, err)
+    lines = err.splitlines()
+    assert "Traceback" not in err and len(lines) == 2, err
+    assert lines[0].startswith("rcq: stopping the Dask worker (") and lines[1].startswith("rcq: interrupted: "), err

@@ -255,7 +255,7 @@ def executor(workers: int | None = None, scheduler: str | None = None, *, thread
                 # Loopback only; the workers' logs silenced: a failing task is reported once, by rcq.
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                                        dashboard_address=None, silence_logs=logging.CRITICAL, env=env,
-                                       worker_class="distributed.Nanny")
+                                       worker_class="distributed.Nanny", preload=[__name__])
             client = Client(cluster)
             address = cluster.scheduler_address
     except (OSError, TimeoutError) as exc:
@@ -263,14 +263,58 @@ def executor(workers: int | None = None, scheduler: str | None = None, *, thread
             cluster.close()
         raise RcqError(f"cannot start or reach the Dask scheduler{' at ' + scheduler if scheduler else ''}: "
                        f"{exc}") from None
+    stopping = False  # interrupted: the cluster's stop said, and not cut short by another Ctrl-C
     try:
         yield Dask(client, setup, address, workers)
+    except BaseException as exc:
+        from rcq.errors import interruption
+
+        if cluster is not None and interruption(exc) is not None:  # review31: up to 5 s without a word
+            import sys
+
+            stopping = True
+            which = "the Dask worker" if workers == 1 else f"the {workers} Dask workers"
+            sys.stderr.write(f"rcq: stopping {which} (a render under way is stopped within about {STOP_S:.0f} s) "
+                             "...\n")
+            sys.stderr.flush()
+        raise
     finally:
-        with contextlib.suppress(Exception):
-            client.close(timeout=10)
-        if cluster is not None:
+        with _sigint_ignored(stopping):  # a second Ctrl-C cut the stop short: 10 s more at exit, measured
             with contextlib.suppress(Exception):
-                cluster.close(timeout=20)
+                client.close(timeout=10)
+            if cluster is not None:
+                with contextlib.suppress(Exception):
+                    cluster.close(timeout=20)
+
+
+@contextlib.contextmanager
+def _sigint_ignored(ignore: bool):
+    """SIGINT ignored inside (``ignore``, in the main thread), as it was after."""
+    import signal
+
+    if not ignore or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+#: how long a local cluster's busy worker takes to stop (Dask's Nanny asks it for 0.8 of its 5 s close
+#: timeout, then kills it); measured 3.6 to 4.9 s after Ctrl-C during a render
+STOP_S = 5.0
+
+
+def dask_setup(worker) -> None:
+    """Run by each worker of a local cluster as it starts (Dask's preload of this module): Ctrl-C is the
+    command's to handle (it stops the cluster). Before (review31), a terminal's Ctrl-C reached the workers
+    too, each printing a 30-line KeyboardInterrupt traceback of Dask's above rcq's one line."""
+    import signal
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _connect(client_class, address: str):
