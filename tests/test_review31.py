@@ -224,3 +224,40 @@ def test_ctrl_c_in_a_terminal_stops_a_sweep_on_workers_with_rcqs_lines_alone(tmp
     lines = err.splitlines()
     assert "Traceback" not in err and len(lines) == 2, err
     assert lines[0].startswith("rcq: stopping the Dask worker (") and lines[1].startswith("rcq: interrupted: "), err
+
+
+def test_a_read_only_output_folder_is_refused_before_the_work_by_its_own_name(tmp_path, monkeypatch):
+    """``rcq compare absorb -o /mnt/ro/cmp`` and ``rcq precision fog -o /mnt/ro/prec`` on a read-only file
+    system (measured on a tmpfs remounted read-only): before, each worked its whole run (12.7 and 14.5 s
+    here) and then failed with ``Read-only file system: 'rofs/cmp'``; ``rcq sweep ... -o /mnt/ro/sw`` (an
+    earlier sweep's folder) and ``rcq render --orbit`` failed at once but named rcq's temporary file
+    (``'/mnt/ro/sw/.rcq-22904-5bce98-xujx5tu3.json'``). Now the compare is refused before its work, and a
+    write that cannot start names the output and its folder: ``cannot write 'sweep.json' into '/mnt/ro/sw':
+    Read-only file system; give -o a folder you can write to``. (The read-only folder is simulated here:
+    its access check and the temporary file's creation fail as on the read-only mount.)"""
+    import errno
+    import tempfile
+
+    from rcq.analysis import compare
+    from rcq.errors import RcqError
+    from rcq.io import images
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode, **k: False if str(p) == str(ro) else real_access(p, mode, **k))
+    worked = []
+    monkeypatch.setattr(compare, "_compare", lambda *a, **k: worked.append(1))
+    with pytest.raises(RcqError, match=r"cannot write into '.*/ro/cmp': .*give -o a folder you can write to"):
+        compare.run_compare("absorb.xml", str(ro / "cmp"), progress=lambda line: None)
+    assert not worked and not os.listdir(ro)
+
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system", os.path.join(kwargs["dir"], ".rcq-x.json"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    with pytest.raises(RcqError) as err:
+        with images.atomic_path(str(ro / "sw" / "sweep.json"), ".json"):
+            pass
+    assert str(err.value).startswith(f"cannot write 'sweep.json' into {str(ro / 'sw')!r}: Read-only file system")
+    assert ".rcq-" not in str(err.value)

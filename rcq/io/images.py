@@ -7,6 +7,7 @@ truncated image under the final name.
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import tempfile
@@ -99,6 +100,24 @@ def remove_stale(folder: str) -> list[str]:
     return gone
 
 
+def refuse_unwritable(out: str) -> None:
+    """Refuse an output folder (or file's folder) that cannot be written, before any work: the nearest folder
+    of ``out`` that exists on a read-only file system, or one this user may not write in (review31: ``rcq
+    compare`` and ``rcq precision`` into a read-only folder worked 13 to 15 s before failing, and a write's
+    failure named rcq's temporary file)."""
+    folder = os.path.abspath(out)
+    while not os.path.isdir(folder) and os.path.dirname(folder) != folder:
+        folder = os.path.dirname(folder)
+    if os.access(folder, os.W_OK | os.X_OK):
+        return
+    try:
+        read_only = bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except OSError:
+        read_only = False
+    why = "it is on a read-only file system" if read_only else f"no permission to write in {folder!r}"
+    raise RcqError(f"cannot write into {out!r}: {why}; give -o a folder you can write to")
+
+
 @contextmanager
 def atomic_path(path: str, suffix: str):
     """Yield a temporary path beside ``path``; rename it over ``path`` on success."""
@@ -106,7 +125,13 @@ def atomic_path(path: str, suffix: str):
     os.makedirs(folder, exist_ok=True)
     refuse_folder(path)
     remove_stale(folder)
-    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=suffix, dir=folder)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=suffix, dir=folder)
+    except OSError as exc:  # said by the output's name and folder, not by the temporary file's
+        if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+            raise RcqError(f"cannot write {os.path.basename(path)!r} into {folder!r}: {exc.strerror}; give -o a "
+                           "folder you can write to") from None
+        raise
     os.close(fd)
     try:
         yield tmp
@@ -130,6 +155,7 @@ def staged(out_dir: str):
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):  # said before the run's work, not after it
         raise FileExistsError(17, "File exists", out_dir)
     refuse_file_above(os.path.join(out_dir, "x"))
+    refuse_unwritable(out_dir)
     stage = []
 
     def put(name: str) -> str:
