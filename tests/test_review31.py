@@ -261,3 +261,34 @@ def test_a_read_only_output_folder_is_refused_before_the_work_by_its_own_name(tm
             pass
     assert str(err.value).startswith(f"cannot write 'sweep.json' into {str(ro / 'sw')!r}: Read-only file system")
     assert ".rcq-" not in str(err.value)
+
+
+def test_a_second_sweep_into_a_folder_a_sweep_is_writing_is_refused(tmp_path):
+    """``rcq sweep iso --param samples_per_voxel=4,...,12 -o two`` (9 renders, 72 s at 256^2) and, while it
+    runs, ``rcq sweep iso --param samples_per_voxel=0.5,1 -o two`` in another terminal. Before: the second
+    moved the first's 4 images done so far into ``two/earlier/`` (an earlier sweep's, as it took them) and
+    finished; the first rendered on and failed at its end, ``rcq: error: image file
+    'two/samples_per_voxel-4.exr' does not exist`` (exit 2, its tables never written). Now the second is
+    refused at once (``sweep: another rcq sweep is writing into 'two' ...; wait for it to end, or choose
+    another folder``), nothing of the first's moved, and the first finishes. (Here the second starts from
+    the first's progress line, in this process.)"""
+    import rcq.scenes
+    from rcq.analysis.sweep import run_sweep
+    from rcq.errors import RcqError
+
+    iso, out, second = rcq.scenes.path("iso.xml"), tmp_path / "two", []
+
+    def start_the_second(line):
+        if line.startswith("[1/3]"):
+            with pytest.raises(RcqError, match=r"sweep: another rcq sweep is writing into '.*two'") as err:
+                run_sweep(iso, [("samples_per_voxel", ["0.5", "1"])], str(out), defines={"res": "8"}, spp=1,
+                          progress=lambda line: None)
+            second.append(str(err.value))
+
+    res = run_sweep(iso, [("samples_per_voxel", ["2", "3", "4"])], str(out), defines={"res": "8"}, spp=1,
+                    progress=start_the_second)
+    assert second and len(res.records) == 3 and not (out / "earlier").exists()
+    assert (out / "results.json").is_file()
+    again = run_sweep(iso, [("samples_per_voxel", ["0.5", "1"])], str(out), defines={"res": "8"}, spp=1,
+                      progress=lambda line: None)  # once the first has ended: taken, as before
+    assert len(again.records) == 2

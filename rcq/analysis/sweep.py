@@ -336,8 +336,9 @@ def _sweep_outputs(out_dir: str) -> list[str]:
 _TABLES = ("results.csv", "contact_sheet.png", "reference.png")
 
 
-def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
-    """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it."""
+def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None) -> None:
+    """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it.
+    ``lock`` (:class:`rcq.io.images.FolderLock`): taken once the folder exists, before anything in it moves."""
     here = os.path.realpath(scene_path)
     manifest = os.path.join(out_dir, MANIFEST)
     if os.path.isdir(os.path.join(out_dir, ".sections")):  # rcq study's (its checkpoints); --fresh is no remedy
@@ -358,14 +359,16 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
             if not fresh:
                 raise OptionError(f"sweep: {out_dir!r} holds a sweep of {held}, not of {here}; "
                                   "choose another folder or pass --fresh to replace it")
-        if fresh:
-            for n in _sweep_outputs(out_dir):
-                os.remove(os.path.join(out_dir, n))
-            if os.path.isdir(os.path.join(out_dir, EARLIER)):  # what earlier sweeps left, set aside by _tidy
-                import shutil
-
-                shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
     os.makedirs(out_dir, exist_ok=True)
+    if lock is not None:
+        lock.take(out_dir)
+    if fresh:
+        for n in _sweep_outputs(out_dir):
+            os.remove(os.path.join(out_dir, n))
+        if os.path.isdir(os.path.join(out_dir, EARLIER)):  # what earlier sweeps left, set aside by _tidy
+            import shutil
+
+            shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
     with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump({"scene": here}, fh)
 
@@ -482,9 +485,27 @@ def _stored(exr: str, rec_path: str) -> dict | None:
 CHECK_SAID_S = 5.0
 
 
+def _one_run_at_a_time(fn):
+    """``fn`` (a sweep) holding its folder's lock (:class:`rcq.io.images.FolderLock`) from when it claims the
+    folder to its end: a second sweep into the folder meanwhile is refused (review31: one moved the first's
+    images into earlier/ while it rendered; the first failed after 72 s, "image file ... does not exist")."""
+    import functools
+
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        lock = io.FolderLock("sweep")
+        try:
+            return fn(*args, _lock=lock, **kwargs)
+        finally:
+            lock.release()
+
+    return run
+
+
+@_one_run_at_a_time
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
               spp=None, seed: int = 0, reference=None, progress=print, fresh: bool = False,
-              workers: int | None = None, scheduler: str | None = None) -> SweepResult:
+              workers: int | None = None, scheduler: str | None = None, _lock=None) -> SweepResult:
     """Render every combination of ``params``; see the module docstring.
 
     ``reference`` (dict of option or default -> value, e.g.
@@ -505,12 +526,12 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     # process, that the file is not edited during the sweep (review26: the images after an edit were of the
     # new scene, beside those of the old in one sheet)
     sha = file_digest(scene_path)  # the scene as it was at the start (before it is checked)
-    data = _data_digests(scene_path, params, defines, reference)  # and the files it loads (review31)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     serial = workers is None and not scheduler
     try:  # in this process, the scenes checked are the ones rendered
         masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial)
-        _claim_folder(out_dir, scene_path, fresh)
+        data = _data_digests(scene_path, params, defines, reference)  # the files it loads, checked (review31)
+        _claim_folder(out_dir, scene_path, fresh, _lock)
     except BaseException:
         if serial:
             distribute.STATE["cache"].clear()

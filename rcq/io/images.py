@@ -100,6 +100,40 @@ def remove_stale(folder: str) -> list[str]:
     return gone
 
 
+class FolderLock:
+    """One run at a time in an output folder: an exclusive ``flock`` of the folder itself, held from
+    :meth:`take` to :meth:`release` (or the process's end: a killed run leaves no lock behind). Where the
+    file system has no such locks, none is taken."""
+
+    def __init__(self, what: str):
+        self.what, self.fd = what, None
+
+    def take(self, folder: str) -> None:
+        import fcntl
+
+        if self.fd is not None:
+            return
+        try:
+            fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        except OSError:
+            return
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise RcqError(f"{self.what}: another rcq {self.what} is writing into {folder!r} (two at once would move "
+                           "or overwrite each other's files); wait for it to end, or choose another folder") from None
+        except OSError:  # no locks on this file system
+            os.close(fd)
+            return
+        self.fd = fd
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # the lock goes with it
+            self.fd = None
+
+
 def refuse_unwritable(out: str) -> None:
     """Refuse an output folder (or file's folder) that cannot be written, before any work: the nearest folder
     of ``out`` that exists on a read-only file system, or one this user may not write in (review31: ``rcq
