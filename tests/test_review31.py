@@ -292,3 +292,53 @@ def test_a_second_sweep_into_a_folder_a_sweep_is_writing_is_refused(tmp_path):
     again = run_sweep(iso, [("samples_per_voxel", ["0.5", "1"])], str(out), defines={"res": "8"}, spp=1,
                       progress=lambda line: None)  # once the first has ended: taken, as before
     assert len(again.records) == 2
+
+
+def test_a_sweep_of_a_relative_scene_path_runs_on_workers_in_another_working_folder(tmp_path, monkeypatch):
+    """``cd ~/project && rcq sweep mine.xml --param samples_per_voxel=1,2 -o out --scheduler tcp://...``
+    where the cluster's workers (dask-jobqueue's Slurm jobs) run in another working folder: before, each task
+    named ``mine.xml`` as given, relative, and the first task failed the sweep: ``rcq: error: scene file
+    'mine.xml' does not exist`` (a file the user sees in the folder they ran it from). Now the tasks name the
+    scene by its absolute path (the same files, on a shared file system) and the sweep runs. A worker that
+    cannot read a scene file said "worker on HOST cannot read 'mine.xml' than the client"; now "cannot read
+    'mine.xml' (in its working folder '...'; ...)". (The workers are this process, each task run from
+    another folder.)"""
+    import contextlib
+
+    from rcq.analysis import distribute
+    from rcq.analysis.sweep import run_sweep
+
+    _own_iso(tmp_path)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+
+    class Elsewhere:  # a cluster whose worker runs each task in its own working folder
+        def run(self, fn, specs, starting=None):
+            for i, spec in enumerate(specs):
+                here = os.getcwd()
+                os.chdir(elsewhere)
+                try:
+                    distribute.STATE["setup"] = {"variant": None}  # a worker's (set by its first task)
+                    result = fn(spec)
+                finally:
+                    distribute.STATE["setup"] = None
+                    os.chdir(here)
+                yield i, result
+
+    monkeypatch.setattr(distribute, "executor", lambda *a, **k: contextlib.nullcontext(Elsewhere()))
+    monkeypatch.chdir(tmp_path)
+    res = run_sweep("mine.xml", [("samples_per_voxel", ["1", "2"])], "out", defines={"res": "8"}, spp=1,
+                    progress=lambda line: None, workers=1)
+    assert [r["kept"] for r in res.records] == [False, False]
+    assert (tmp_path / "out" / "samples_per_voxel-2.exr").is_file()
+    from rcq.errors import SceneError
+
+    os.chdir(elsewhere)
+    try:
+        with pytest.raises(SceneError) as err:
+            distribute.STATE["setup"] = {"variant": None}
+            distribute.check_file("mine.xml", "0" * 64)
+    finally:
+        distribute.STATE["setup"] = None
+        os.chdir(tmp_path)
+    assert "cannot read 'mine.xml' (in its working folder" in str(err.value) and "than" not in str(err.value)

@@ -128,9 +128,10 @@ def check_file(path: str, sha256: str | None) -> None:
     if here != sha256:
         import socket
 
-        what = "cannot read" if here == "missing" else "reads other content in"
-        raise SceneError(f"worker on {socket.gethostname()} {what} {path!r} than the client (the cluster's "
-                         "workers need the scene files at the same paths, e.g. on a shared file system)")
+        what = f"cannot read {path!r}" if here == "missing" else f"reads other content in {path!r} than the client"
+        where = "" if os.path.isabs(path) else f"in its working folder {os.getcwd()!r}; "
+        raise SceneError(f"worker on {socket.gethostname()} {what} ({where}the cluster's workers need the scene "
+                         "files at the same paths, e.g. on a shared file system)")
 
 
 def state() -> dict:

@@ -544,7 +544,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
 
     def spec(config: dict, old_key=None) -> dict:
         scene_defs, opts = _split(config, defines)
-        return {"scene": scene_path, "sha256": sha, "scene_defs": scene_defs, "opts": opts, "spp": spp,
+        # the scene by its absolute path: a worker's working folder is not the command's (review31)
+        return {"scene": os.path.abspath(scene_path), "sha256": sha, "scene_defs": scene_defs, "opts": opts, "spp": spp,
                 "seed": seed, "old_key": old_key}
 
     configs = [dict(zip(names, values, strict=True)) for values in combos]
