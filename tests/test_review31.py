@@ -342,3 +342,30 @@ def test_a_sweep_of_a_relative_scene_path_runs_on_workers_in_another_working_fol
         distribute.STATE["setup"] = None
         os.chdir(tmp_path)
     assert "cannot read 'mine.xml' (in its working folder" in str(err.value) and "than" not in str(err.value)
+
+
+def test_a_second_orbit_into_a_movie_an_orbit_is_writing_is_refused(tmp_path):
+    """``rcq render anatomical.nii --orbit 120 --res 512 -o turn.mp4`` (90 s) and, while it runs, the same with
+    ``--elevation 40`` into the same ``turn.mp4``. Before: the second emptied the first's frame store
+    ("stored frames ... are of another render: rendered again") as the first rendered into it, both
+    finished (exit 0) saying they wrote ``turn.mp4``, and the movie was the first's (it finished last): the
+    second's 120 frames lost. Now the second is refused at once (``--orbit: another rcq render --orbit is
+    writing 'turn.mp4' ...``); once the first ends, it runs. (The first is stood for by its store's lock.)"""
+    from rcq.errors import RcqError
+    from rcq.io.images import FolderLock
+    from rcq.scan import prepare, render_orbit
+
+    prep = prepare(_anatomical(), res=16)
+    out = tmp_path / "turn.gif"
+    store = tmp_path / ".turn.gif.frames"
+    store.mkdir()
+    first = FolderLock("--orbit")
+    first.take(str(store))
+    try:
+        with pytest.raises(RcqError, match=r"--orbit: another rcq render --orbit is writing '.*turn.gif'"):
+            render_orbit(prep, str(out), 4)
+    finally:
+        first.release()
+    assert not out.exists()
+    res = render_orbit(prep, str(out), 4)
+    assert res["frames"] == 4 and out.is_file() and not store.exists()

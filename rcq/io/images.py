@@ -105,8 +105,8 @@ class FolderLock:
     :meth:`take` to :meth:`release` (or the process's end: a killed run leaves no lock behind). Where the
     file system has no such locks, none is taken."""
 
-    def __init__(self, what: str):
-        self.what, self.fd = what, None
+    def __init__(self, what: str, refusal: str | None = None):
+        self.what, self.refusal, self.fd = what, refusal, None
 
     def take(self, folder: str) -> None:
         import fcntl
@@ -121,8 +121,9 @@ class FolderLock:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            raise RcqError(f"{self.what}: another rcq {self.what} is writing into {folder!r} (two at once would move "
-                           "or overwrite each other's files); wait for it to end, or choose another folder") from None
+            raise RcqError(self.refusal or f"{self.what}: another rcq {self.what} is writing into {folder!r} (two at "
+                           "once would move or overwrite each other's files); wait for it to end, or choose another "
+                           "folder") from None
         except OSError:  # no locks on this file system
             os.close(fd)
             return

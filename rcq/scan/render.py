@@ -260,7 +260,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             written[0] += 1
 
     where = None if serial else os.path.dirname(os.path.abspath(out))
-    with _movie_kept(out, n, store), _orbit_folder(where) as tmp, \
+    with _movie_kept(out, n, store), contextlib.closing(store), _orbit_folder(where) as tmp, \
             movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
         kept = store.open(_orbit_key(xml, raycast, s.spp, looks), n, progress)
@@ -373,9 +373,15 @@ class FrameStore:
     per frame but the frame (a table of all frames' times rewritten each frame took 146 s of 167 for 1440)."""
 
     def __init__(self, out: str):
+        from rcq.io.images import FolderLock
+
         folder, name = os.path.split(os.path.abspath(out))
         self.folder = os.path.join(folder, f".{name}.frames")
         self.made = 0
+        # one orbit at a time into a movie (review31: a second one of other settings emptied the first's store
+        # as it rendered, and the movie was whichever finished last, both saying they wrote it)
+        self.lock = FolderLock("--orbit", f"--orbit: another rcq render --orbit is writing {out!r} (its frames in "
+                               f"{self.folder}); wait for it to end, or give -o another name")
 
     def _png(self, k: int) -> str:
         return os.path.join(self.folder, f"frame_{k:05d}.png")
@@ -391,6 +397,7 @@ class FrameStore:
         path = os.path.join(self.folder, "key.json")
         old = None
         if os.path.isdir(self.folder):
+            self.lock.take(self.folder)
             try:
                 with open(path, encoding="utf-8") as fh:
                     old = json.load(fh)
@@ -401,6 +408,7 @@ class FrameStore:
                 progress(f"stored frames in {self.folder} are of another render "
                          f"({', '.join(differences(old, key))} changed): rendered again")
             shutil.rmtree(self.folder, ignore_errors=True)
+            self.lock.release()
             old = None
         got = {}
         if old is not None:
@@ -410,6 +418,7 @@ class FrameStore:
                     got[k] = took
         else:
             os.makedirs(self.folder, exist_ok=True)
+            self.lock.take(self.folder)
             with atomic_path(path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
                 json.dump(key, fh)
         if got and progress:
@@ -456,6 +465,11 @@ class FrameStore:
         import shutil
 
         shutil.rmtree(self.folder, ignore_errors=True)
+        self.close()
+
+    def close(self) -> None:
+        """The store's lock released (the frames stay, for a rerun)."""
+        self.lock.release()
 
 
 def write_movie(path: str, frames: list, fps: int = 24) -> None:
