@@ -369,3 +369,34 @@ def test_a_second_orbit_into_a_movie_an_orbit_is_writing_is_refused(tmp_path):
     assert not out.exists()
     res = render_orbit(prep, str(out), 4)
     assert res["frames"] == 4 and out.is_file() and not store.exists()
+
+
+def test_a_second_study_into_a_folder_a_study_is_writing_is_refused(tmp_path, monkeypatch):
+    """``rcq study -o out`` (37 s; an hour with a larger ``--res``) and, while it runs, ``rcq study -o out
+    --quick`` or ``--fresh`` into the same folder: before (as the code reads; here: it ran), the second ran
+    beside the first, its figures (the
+    same names in both modes) over the first's and ``--fresh`` removing the first's checkpoints as it wrote
+    them. Now the second is refused at once: ``study: another rcq study is writing into 'out' ...``. (The
+    sections are two small ones of the test's; the first is stood for by the folder's lock.)"""
+    from rcq.analysis import study as st
+    from rcq.errors import RcqError
+    from rcq.io.images import FolderLock
+
+    def plain(self):
+        self.section("plain", "A small section", "t", [], {"x": [1.0, 2.0]})
+
+    monkeypatch.setattr(st, "SECTIONS", ("plain",))
+    monkeypatch.setattr(st, "SECTION_SCENES", {"plain": ()})
+    monkeypatch.setattr(st.Study, "plain", plain, raising=False)
+    out = tmp_path / "out"
+    out.mkdir()
+    first = FolderLock("study")
+    first.take(str(out))
+    try:
+        with pytest.raises(RcqError, match=r"study: another rcq study is writing into '.*out'"):
+            st.run_study(str(out), quick=True, fresh=True, progress=lambda line: None)
+    finally:
+        first.release()
+    assert not (out / ".sections").exists() and not (out / "results.json").exists()
+    res = st.run_study(str(out), quick=True, progress=lambda line: None)
+    assert "plain" in res["sections"] and (out / "results.json").is_file()

@@ -532,8 +532,9 @@ def section_files(out_dir: str, section: dict) -> dict:
     return {n: file_digest(os.path.join(out_dir, n)) for n in sorted(names)}
 
 
+@io.one_run_at_a_time("study")  # one study at a time in a folder (review31)
 def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print,
-              workers: int | None = None, scheduler: str | None = None) -> dict:
+              workers: int | None = None, scheduler: str | None = None, _lock=None) -> dict:
     """Run every section; a section finished before (its checkpoint in
     ``DIR/.sections/``, whose key, :func:`section_key`, equals this run's) is
     kept, not redone, so an interrupted study resumes where it stopped; one
@@ -548,6 +549,8 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     ckpt_dir = os.path.join(out_dir, ".sections")
     _claim_folder(out_dir, ckpt_dir)
     study = Study(out_dir, quick, progress)
+    os.makedirs(out_dir, exist_ok=True)
+    _lock.take(out_dir)  # before anything in it is removed or written
     if fresh and os.path.isdir(ckpt_dir):
         import shutil
 

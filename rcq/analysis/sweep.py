@@ -485,24 +485,7 @@ def _stored(exr: str, rec_path: str) -> dict | None:
 CHECK_SAID_S = 5.0
 
 
-def _one_run_at_a_time(fn):
-    """``fn`` (a sweep) holding its folder's lock (:class:`rcq.io.images.FolderLock`) from when it claims the
-    folder to its end: a second sweep into the folder meanwhile is refused (review31: one moved the first's
-    images into earlier/ while it rendered; the first failed after 72 s, "image file ... does not exist")."""
-    import functools
-
-    @functools.wraps(fn)
-    def run(*args, **kwargs):
-        lock = io.FolderLock("sweep")
-        try:
-            return fn(*args, _lock=lock, **kwargs)
-        finally:
-            lock.release()
-
-    return run
-
-
-@_one_run_at_a_time
+@io.one_run_at_a_time("sweep")  # review31: a second sweep moved the first's images into earlier/
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
               spp=None, seed: int = 0, reference=None, progress=print, fresh: bool = False,
               workers: int | None = None, scheduler: str | None = None, _lock=None) -> SweepResult:

@@ -135,6 +135,26 @@ class FolderLock:
             self.fd = None
 
 
+def one_run_at_a_time(what: str):
+    """A decorator: the run (a sweep, a study) is given ``_lock``, a :class:`FolderLock` it takes on its output
+    folder once that exists, released when it returns or raises (review31: a second run into the folder
+    moved or overwrote the first's files as it ran)."""
+    import functools
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def run(*args, **kwargs):
+            lock = FolderLock(what)
+            try:
+                return fn(*args, _lock=lock, **kwargs)
+            finally:
+                lock.release()
+
+        return run
+
+    return wrap
+
+
 def refuse_unwritable(out: str) -> None:
     """Refuse an output folder (or file's folder) that cannot be written, before any work: the nearest folder
     of ``out`` that exists on a read-only file system, or one this user may not write in (review31: ``rcq
