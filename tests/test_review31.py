@@ -209,7 +209,7 @@ def test_ctrl_c_in_a_terminal_stops_a_sweep_on_workers_with_rcqs_lines_alone(tmp
 
     values = ",".join(f"{1 + i / 8:g}" for i in range(40))
     cmd = [sys.executable, "-m", "rcq", "sweep", rcq.scenes.path("iso.xml"), "--param", f"samples_per_voxel={values}",
-           "-D", "res=48", "--spp", "4", "-o", str(tmp_path / "out"), "--workers", "1"]
+           "-D", "res=16", "--spp", "1", "-o", str(tmp_path / "out"), "--workers", "1"]
     p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          start_new_session=True)
     try:
