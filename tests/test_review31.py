@@ -400,3 +400,34 @@ def test_a_second_study_into_a_folder_a_study_is_writing_is_refused(tmp_path, mo
     assert not (out / ".sections").exists() and not (out / "results.json").exists()
     res = st.run_study(str(out), quick=True, progress=lambda line: None)
     assert "plain" in res["sections"] and (out / "results.json").is_file()
+
+
+def test_a_sweep_resumes_after_its_projects_folder_is_moved(tmp_path):
+    """``cd proj && rcq sweep mine.xml --param samples_per_voxel=1,2 -o out``, then the project folder renamed
+    (or copied to a cluster's file system under another path) and ``rcq sweep mine.xml --param
+    samples_per_voxel=1,2,4 -o out`` there. Before: refused, ``sweep: 'out' holds a sweep of
+    /tmp/r31/proj/iso.xml, not of /tmp/r31/proj2/iso.xml; choose another folder or pass --fresh``: the only
+    remedy rendered all again. Now a folder whose sweep is of a scene file of the same name and content is
+    taken as this one's (said in a line): the 2 stored renders kept, 1 rendered. Another scene is refused as
+    before."""
+    import shutil
+
+    import rcq.scenes
+    from rcq.analysis.sweep import run_sweep
+    from rcq.errors import OptionError
+
+    proj = tmp_path / "proj"
+    proj.mkdir()
+    mine, _ = _own_iso(proj)
+    run_sweep(str(mine), [("samples_per_voxel", ["1", "2"])], str(proj / "out"), defines={"res": "8"}, spp=1,
+              progress=lambda line: None)
+    moved = tmp_path / "moved"
+    shutil.move(str(proj), str(moved))
+    lines = []
+    res = run_sweep(str(moved / "mine.xml"), [("samples_per_voxel", ["1", "2", "4"])], str(moved / "out"),
+                    defines={"res": "8"}, spp=1, progress=lines.append)
+    assert [r["kept"] for r in res.records] == [True, True, False], lines
+    assert any("the same content as" in line for line in lines), lines
+    with pytest.raises(OptionError, match="holds a sweep of"):
+        run_sweep(rcq.scenes.path("iso.xml"), [("samples_per_voxel", ["1"])], str(moved / "out"),
+                  defines={"res": "8"}, spp=1, progress=lambda line: None)

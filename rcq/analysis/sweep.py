@@ -336,10 +336,12 @@ def _sweep_outputs(out_dir: str) -> list[str]:
 _TABLES = ("results.csv", "contact_sheet.png", "reference.png")
 
 
-def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None) -> None:
+def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progress=None) -> None:
     """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it.
     ``lock`` (:class:`rcq.io.images.FolderLock`): taken once the folder exists, before anything in it moves."""
-    here = os.path.realpath(scene_path)
+    from rcq.analysis.provenance import file_digest
+
+    here, sha = os.path.realpath(scene_path), file_digest(scene_path)
     manifest = os.path.join(out_dir, MANIFEST)
     if os.path.isdir(os.path.join(out_dir, ".sections")):  # rcq study's (its checkpoints); --fresh is no remedy
         raise OptionError(f"sweep: {out_dir!r} holds an rcq study (its .sections/ and results.json), not a sweep: "
@@ -349,9 +351,17 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None) -> None
         if os.path.isfile(manifest):
             try:
                 with open(manifest, encoding="utf-8") as fh:
-                    held = json.load(fh).get("scene")
+                    claimed = json.load(fh)
+                held = claimed.get("scene")
             except (OSError, ValueError, AttributeError):
                 held = "(unreadable sweep.json)"
+            else:  # the same file moved (the project's folder renamed, copied to a cluster): its images are kept
+                # by their keys as ever (review31: refused, only --fresh offered, every render lost)
+                if held != here and isinstance(held, str) and os.path.basename(held) == os.path.basename(here) \
+                        and claimed.get("scene_sha256") == sha:
+                    if progress is not None:
+                        progress(f"{out_dir} holds a sweep of {held}: the same content as {here}, taken as its sweep")
+                    held = here
         elif any((n.endswith((".exr", ".json")) or n in _TABLES) and not n.startswith(".rcq-")
                  for n in os.listdir(out_dir)):  # rcq's own temporary files claim nothing
             held = "(an unrecorded scene)"
@@ -370,7 +380,7 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None) -> None
 
             shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
     with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        json.dump({"scene": here}, fh)
+        json.dump({"scene": here, "scene_sha256": sha}, fh)
 
 
 #: the subfolder an earlier sweep's files (combinations this sweep has not, their tables) are moved into
@@ -514,7 +524,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     try:  # in this process, the scenes checked are the ones rendered
         masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial)
         data = _data_digests(scene_path, params, defines, reference)  # the files it loads, checked (review31)
-        _claim_folder(out_dir, scene_path, fresh, _lock)
+        _claim_folder(out_dir, scene_path, fresh, _lock, progress)
     except BaseException:
         if serial:
             distribute.STATE["cache"].clear()
