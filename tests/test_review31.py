@@ -431,3 +431,32 @@ def test_a_sweep_resumes_after_its_projects_folder_is_moved(tmp_path):
     with pytest.raises(OptionError, match="holds a sweep of"):
         run_sweep(rcq.scenes.path("iso.xml"), [("samples_per_voxel", ["1"])], str(moved / "out"),
                   defines={"res": "8"}, spp=1, progress=lambda line: None)
+
+
+def test_a_killed_scan_renders_volume_copy_is_removed_from_the_temporary_folder_by_the_next(tmp_path, monkeypatch):
+    """``rcq render ct.nii.gz -o ct.png`` or ``rcq render ct.nii.gz -o turn.mp4 --orbit 720`` (an hour)
+    killed (SIGKILL, the OOM killer): the scan's scene and its whole volume as float32 (512 MB for a 512^3
+    scan) stayed in the system's temporary folder (``/tmp/rcq-scan-*/``, ``/tmp/.rcq-orbit-*/``), one more per
+    kill. Now they are named as rcq's own temporary files and the next scan render or orbit removes those of
+    processes that no longer run (here: 1 left by a killed render, 0 after the next orbit)."""
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    killed = ("import os, signal, sys\nimport rcq\nrcq.set_variant('llvm_ad_rgb')\nimport rcq.io.scene\n"
+              "from rcq.scan import prepare, render_scan\n"
+              "rcq.io.scene.render = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)  # killed as it renders\n"
+              "render_scan(prepare(sys.argv[1], res=16))\n")
+    p = subprocess.run([sys.executable, "-c", killed, _anatomical()], cwd=tmp_path,
+                       env=dict(os.environ, TMPDIR=str(tmp)), capture_output=True, text=True)
+    assert p.returncode == -signal.SIGKILL, p.stderr
+    assert len(os.listdir(tmp)) == 1, os.listdir(tmp)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    from rcq.scan import prepare
+    from rcq.scan.render import render_orbit
+
+    render_orbit(prepare(_anatomical(), res=16), str(tmp_path / "turn.gif"), 2)
+    assert os.listdir(tmp) == [], os.listdir(tmp)

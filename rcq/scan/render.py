@@ -152,7 +152,7 @@ def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
 
     check_render_memory(prep.scan)
     prep = dataclasses.replace(prep, scan=centred(prep.scan))  # the image is the same wherever the scan lies
-    with tempfile.TemporaryDirectory(prefix="rcq-scan-") as tmp:
+    with _scene_folder(None, "scan") as tmp:
         scene = _load(write(prep, os.path.join(tmp, "scene.xml")), raycast)
         img = render(scene, spp=prep.settings.spp)
     if out:
@@ -260,7 +260,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             written[0] += 1
 
     where = None if serial else os.path.dirname(os.path.abspath(out))
-    with _movie_kept(out, n, store), contextlib.closing(store), _orbit_folder(where) as tmp, \
+    with _movie_kept(out, n, store), contextlib.closing(store), _scene_folder(where) as tmp, \
             movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
         kept = store.open(_orbit_key(xml, raycast, s.spp, looks), n, progress)
@@ -316,14 +316,15 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             "distance": dist, "kept": len(kept)}
 
 
-def _orbit_folder(where: str | None):
-    """The temporary folder of an orbit's scene (beside the movie for a cluster's workers), named as rcq's
-    own (:func:`rcq.io.images.temp_prefix`): one a killed orbit left is removed by the next run there."""
+def _scene_folder(where: str | None, kind: str = "orbit"):
+    """The temporary folder of a scan's written scene and volume (an orbit's beside the movie for a cluster's
+    workers, else in the system's temporary folder), named as rcq's own (:func:`rcq.io.images.temp_prefix`):
+    one a killed render left (the whole volume as float32: 512 MB for a 512^3 scan, review31) is removed by
+    the next run there."""
     from rcq.io.images import remove_stale, temp_prefix
 
-    if where is not None:
-        remove_stale(where)
-    return tempfile.TemporaryDirectory(prefix=temp_prefix("orbit"), dir=where)
+    remove_stale(where if where is not None else tempfile.gettempdir())
+    return tempfile.TemporaryDirectory(prefix=temp_prefix(kind), dir=where)
 
 
 @contextlib.contextmanager
