@@ -460,3 +460,32 @@ def test_a_killed_scan_renders_volume_copy_is_removed_from_the_temporary_folder_
 
     render_orbit(prepare(_anatomical(), res=16), str(tmp_path / "turn.gif"), 2)
     assert os.listdir(tmp) == [], os.listdir(tmp)
+
+
+def test_an_interrupted_orbit_resumed_from_another_folder_keeps_its_frames(tmp_path, monkeypatch):
+    """``rcq render ct.nii --orbit 24 -o turn.mp4`` interrupted after 4 frames, resumed from a subfolder as
+    ``rcq render ../ct.nii --orbit 24 -o ../turn.mp4`` (a batch script that starts elsewhere). Before: "stored
+    frames ... are of another render (scene file changed): rendered again", all 24 rendered again: the
+    written scene's comment names the scan as given, and the frames' key held the XML's digest, comment
+    and all. Now the key leaves the comments out: the 4 frames are kept (the volume's content and every
+    setting are still in the key)."""
+    import shutil
+
+    from rcq.errors import Interrupted
+    from rcq.scan import prepare
+    from rcq.scan.render import render_orbit
+
+    shutil.copy(_anatomical(), tmp_path / "ct.nii")
+    (tmp_path / "sub").mkdir()
+    monkeypatch.chdir(tmp_path)
+
+    def stop_after_two(line):
+        if line.startswith("frame 2/"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(Interrupted):
+        render_orbit(prepare("ct.nii", res=16), "turn.gif", 6, progress=stop_after_two)
+    monkeypatch.chdir(tmp_path / "sub")
+    lines = []
+    res = render_orbit(prepare("../ct.nii", res=16), "../turn.gif", 6, progress=lines.append)
+    assert res["kept"] == 2, lines

@@ -352,7 +352,9 @@ def _movie_kept(out: str, n: int, store) -> None:
 
 def _orbit_key(xml: str, raycast: dict | None, spp: int, looks) -> dict:
     """What makes an orbit's frames: rcq's code, the written scene and its data, the options, the cameras."""
+    import hashlib
     import json
+    import re
 
     import mitsuba as mi
 
@@ -360,7 +362,10 @@ def _orbit_key(xml: str, raycast: dict | None, spp: int, looks) -> dict:
     from rcq.io.scene import scene_files
 
     folder = os.path.dirname(xml)
-    key = {"rcq": code_version(), "scene_sha256": file_digest(xml), "variant": mi.variant(), "spp": spp,
+    with open(xml, encoding="utf-8") as fh:  # its comments left out: they name the scan as given (review31: a
+        # resume from another folder, ``../ct.nii``, found "scene file changed" and rendered every frame again)
+        scene = hashlib.sha256(re.sub(r"<!--.*?-->", "", fh.read(), flags=re.DOTALL).encode()).hexdigest()
+    key = {"rcq": code_version(), "scene_sha256": scene, "variant": mi.variant(), "spp": spp,
            "files": {os.path.relpath(f, folder): file_digest(f) for f in scene_files(xml, {})},
            "raycast": sorted((raycast or {}).items()), "looks": looks}
     return json.loads(json.dumps(key, default=str))  # as it reads back from frames.json
