@@ -40,11 +40,16 @@ def refuse_file_above(path: str) -> None:
 
 
 def _host() -> str:
-    """Six hex digits of this machine's name: a temporary file's owner is its process on this machine."""
+    """Six hex digits of this machine's name and process-id namespace: a temporary file's owner is its process
+    here (a container's processes, sharing the folder under the same name, are not taken for this one's)."""
     import hashlib
     import socket
 
-    return hashlib.sha256(socket.gethostname().encode("utf-8", "surrogateescape")).hexdigest()[:6]
+    try:
+        ns = str(os.stat("/proc/self/ns/pid").st_ino)
+    except OSError:
+        ns = ""
+    return hashlib.sha256(f"{socket.gethostname()}/{ns}".encode("utf-8", "surrogateescape")).hexdigest()[:6]
 
 
 def temp_prefix(kind: str = "") -> str:
