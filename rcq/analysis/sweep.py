@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcq.analysis.provenance import differences, digest, render_key
-from rcq.errors import Interrupted, OptionError, RcqError, interruption, no_space
+from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, no_space
 from rcq.io import images as io
 from rcq.io.scene import check_scene, load_scene_with, render, scene_defaults
 from rcq.options import BY_NAME
@@ -375,9 +375,12 @@ def _sweep_outputs(out_dir: str) -> list[str]:
 _TABLES = ("results.csv", "contact_sheet.png", "reference.png")
 
 
-def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
-    """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it."""
-    here = os.path.realpath(scene_path)
+def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progress=None) -> None:
+    """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it.
+    ``lock`` (:class:`rcq.io.images.FolderLock`): taken once the folder exists, before anything in it moves."""
+    from rcq.analysis.provenance import file_digest
+
+    here, sha = os.path.realpath(scene_path), file_digest(scene_path)
     manifest = os.path.join(out_dir, MANIFEST)
     if os.path.isdir(os.path.join(out_dir, ".sections")):  # rcq study's (its checkpoints); --fresh is no remedy
         raise OptionError(f"sweep: {out_dir!r} holds an rcq study (its .sections/ and results.json), not a sweep: "
@@ -387,25 +390,36 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool) -> None:
         if os.path.isfile(manifest):
             try:
                 with open(manifest, encoding="utf-8") as fh:
-                    held = json.load(fh).get("scene")
+                    claimed = json.load(fh)
+                held = claimed.get("scene")
             except (OSError, ValueError, AttributeError):
                 held = "(unreadable sweep.json)"
-        elif any(n.endswith((".exr", ".json")) or n in _TABLES for n in os.listdir(out_dir)):
+            else:  # the same file moved (the project's folder renamed, copied to a cluster): its images are kept
+                # by their keys as ever (review31: refused, only --fresh offered, every render lost)
+                if held != here and isinstance(held, str) and os.path.basename(held) == os.path.basename(here) \
+                        and claimed.get("scene_sha256") == sha:
+                    if progress is not None:
+                        progress(f"{out_dir} holds a sweep of {held}: the same content as {here}, taken as its sweep")
+                    held = here
+        elif any((n.endswith((".exr", ".json")) or n in _TABLES) and not n.startswith(".rcq-")
+                 for n in os.listdir(out_dir)):  # rcq's own temporary files claim nothing
             held = "(an unrecorded scene)"
         if held is not None and held != here:
             if not fresh:
                 raise OptionError(f"sweep: {out_dir!r} holds a sweep of {held}, not of {here}; "
                                   "choose another folder or pass --fresh to replace it")
-        if fresh:
-            for n in _sweep_outputs(out_dir):
-                os.remove(os.path.join(out_dir, n))
-            if os.path.isdir(os.path.join(out_dir, EARLIER)):  # what earlier sweeps left, set aside by _tidy
-                import shutil
-
-                shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
     os.makedirs(out_dir, exist_ok=True)
+    if lock is not None:
+        lock.take(out_dir)
+    if fresh:
+        for n in _sweep_outputs(out_dir):
+            os.remove(os.path.join(out_dir, n))
+        if os.path.isdir(os.path.join(out_dir, EARLIER)):  # what earlier sweeps left, set aside by _tidy
+            import shutil
+
+            shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
     with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        json.dump({"scene": here}, fh)
+        json.dump({"scene": here, "scene_sha256": sha}, fh)
 
 
 #: the subfolder an earlier sweep's files (combinations this sweep has not, their tables) are moved into
@@ -520,9 +534,10 @@ def _stored(exr: str, rec_path: str) -> dict | None:
 CHECK_SAID_S = 5.0
 
 
+@io.one_run_at_a_time("sweep")  # review31: a second sweep moved the first's images into earlier/
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
               spp=None, seed: int = 0, reference=None, progress=print, fresh: bool = False,
-              workers: int | None = None, scheduler: str | None = None) -> SweepResult:
+              workers: int | None = None, scheduler: str | None = None, _lock=None) -> SweepResult:
     """Render every combination of ``params``; see the module docstring.
 
     ``reference`` (dict of option or default -> value, e.g.
@@ -547,7 +562,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     serial = workers is None and not scheduler
     try:  # in this process, the scenes checked are the ones rendered
         masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial)
-        _claim_folder(out_dir, scene_path, fresh)
+        data = _data_digests(scene_path, params, defines, reference)  # the files it loads, checked (review31)
+        _claim_folder(out_dir, scene_path, fresh, _lock, progress)
     except BaseException:
         if serial:
             distribute.STATE["cache"].clear()
@@ -560,7 +576,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
 
     def spec(config: dict, old_key=None) -> dict:
         scene_defs, opts = _split(config, defines)
-        return {"scene": scene_path, "sha256": sha, "scene_defs": scene_defs, "opts": opts, "spp": spp,
+        # the scene by its absolute path: a worker's working folder is not the command's (review31)
+        return {"scene": os.path.abspath(scene_path), "sha256": sha, "scene_defs": scene_defs, "opts": opts, "spp": spp,
                 "seed": seed, "old_key": old_key}
 
     configs = [dict(zip(names, values, strict=True)) for values in combos]
@@ -577,6 +594,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 ref_exr, ref_rec = os.path.join(out_dir, "reference.exr"), os.path.join(out_dir, "reference.json")
                 old_ref = _stored(ref_exr, ref_rec)
                 _, out = next(ex.run(render_combination, [spec(dict(reference), (old_ref or {}).get("key"))]))
+                _unchanged(scene_path, data, out["key"])
                 unreadable = None
                 if "img" not in out:
                     try:
@@ -602,6 +620,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 starting = lambda i: bar.set_postfix_str(config_name(configs[i]))  # noqa: E731
                 for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
                     config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
+                    _unchanged(scene_path, data, key)  # before anything of it is written
                     exr, rec_path = paths[i]
                     img = out.pop("img", None)  # held only until written: the tables and sheet re-read each image
                     unreadable = _damaged(exr, os.path.join(out_dir, name + ".png")) if img is None else None
@@ -676,6 +695,32 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                           "sheet not all written: run the same command again to write them (every render is kept)"
                           ) from exc
     return result
+
+
+def _data_digests(scene_path: str, params, defines: dict, reference) -> dict:
+    """The content (SHA-256) of every file the sweep's scenes load (a volume, a TF file, an include), by its
+    name as a render's key has it (relative to the scene's folder), at the start of the sweep."""
+    from rcq.analysis.provenance import file_digest
+    from rcq.io.scene import scene_files
+
+    folder = os.path.dirname(os.path.abspath(scene_path))
+    configs = [dict(zip([n for n, _ in params], v, strict=True)) for v in itertools.product(*(v for _, v in params))]
+    paths = {}
+    for d in {_defs_key(_split(c, defines)[0]) for c in configs + ([dict(reference)] if reference else [])}:
+        for f in scene_files(scene_path, dict(d)):
+            paths.setdefault(os.path.relpath(f, folder), f)
+    return {rel: file_digest(f) for rel, f in paths.items()}
+
+
+def _unchanged(scene_path: str, data: dict, key: dict) -> None:
+    """Refuse a render (or a kept image's key) that read a scene's file with other content than at the start
+    (review31: a volume edited during the sweep was rendered after the edit, beside the earlier images of
+    it, without a word; only the XML's edit stopped the sweep)."""
+    for rel, sha in (key.get("files") or {}).items():
+        if rel in data and sha != data[rel]:
+            raise SceneError(f"{rel!r} (a file {os.path.basename(scene_path)!r} loads) changed while the command "
+                             "ran (its content is not what it was at the start): the renders so far are of its "
+                             "earlier content; run the command again to resume (those are rendered again)")
 
 
 def time_left(elapsed: float, done: int, total: int) -> str:
@@ -771,9 +816,22 @@ def _difference(record: dict, img, prev_img, out_dir: str, map_it: bool = True, 
     return diff_thumbnail(d) if map_it else None
 
 
+#: what a null in a sweep's results.json may stand for (review31: an image with an Inf pixel made its
+#: difference NaN, and the file held NaN, which is not JSON: as the study's, review26)
+NON_FINITE_NOTE = ("JSON has no Infinity or NaN: a non-finite number (a difference or error of an image "
+                   "with Inf or NaN pixels) is written as null, and 'non_finite' names each such value by "
+                   "its path and says what it was")
+
+
 def _write_tables(result: SweepResult, out_dir: str) -> None:
+    from rcq.analysis.study import finite_json
+
+    notes: dict = {}
+    table = finite_json(result.to_json(), notes)
+    if notes:
+        table["non_finite"], table["note"] = notes, NON_FINITE_NOTE
     with io.atomic_path(os.path.join(out_dir, "results.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(result.to_json(), fh, indent=2)
+        json.dump(table, fh, indent=2, allow_nan=False)
     names = [n for n, _ in result.params]
     cols = names + ["seconds", "first_s", "kept", "max_abs_diff", "mean_abs_diff", "pixels_over_1_255", "diff_to",
                     "rmse_vs_reference", "max_abs_vs_reference", "medium_share", "mean_abs_diff_medium",

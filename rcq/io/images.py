@@ -7,7 +7,9 @@ truncated image under the final name.
 
 from __future__ import annotations
 
+import errno
 import os
+import re
 import tempfile
 from contextlib import contextmanager
 
@@ -37,13 +39,159 @@ def refuse_file_above(path: str) -> None:
         folder = parent
 
 
+def _host() -> str:
+    """Six hex digits of this machine's name and process-id namespace: a temporary file's owner is its process
+    here (a container's processes, sharing the folder under the same name, are not taken for this one's)."""
+    import hashlib
+    import socket
+
+    try:
+        ns = str(os.stat("/proc/self/ns/pid").st_ino)
+    except OSError:
+        ns = ""
+    return hashlib.sha256(f"{socket.gethostname()}/{ns}".encode("utf-8", "surrogateescape")).hexdigest()[:6]
+
+
+def temp_prefix(kind: str = "") -> str:
+    """The name a temporary file or folder of this process starts with: ``.rcq-[KIND-]PID-HOST-``, so that a
+    later run can tell one left by a process that no longer runs (killed: SIGKILL, a power cut) from one a
+    running process is writing (:func:`remove_stale`)."""
+    return f".rcq-{kind + '-' if kind else ''}{os.getpid()}-{_host()}-"
+
+
+_OWNED = re.compile(r"^\.rcq-(?:[a-z]+-)?(\d+)-([0-9a-f]{6})-")
+_CLEANED: set = set()  # the folders this process has cleaned (once each)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):  # another user's process: alive
+        return True
+    return True
+
+
+def remove_stale(folder: str) -> list[str]:
+    """Remove the temporary files and folders rcq left in ``folder`` when its process was killed (review31: a
+    sweep killed while writing left its ``.rcq-*.exr`` there for good): those named by :func:`temp_prefix`
+    whose process ran on this machine and no longer runs. Another machine's (a shared folder) and a running
+    process's are left alone. Once per folder per process; returns the names removed."""
+    import shutil
+
+    folder = os.path.abspath(folder)
+    if folder in _CLEANED:
+        return []
+    _CLEANED.add(folder)
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return []
+    host, gone = _host(), []
+    for name in names:
+        m = _OWNED.match(name)
+        if not m or m.group(2) != host or int(m.group(1)) == os.getpid() or _alive(int(m.group(1))):
+            continue
+        full = os.path.join(folder, name)
+        try:
+            if os.path.isdir(full) and not os.path.islink(full):
+                shutil.rmtree(full)
+            else:
+                os.unlink(full)
+            gone.append(name)
+        except OSError:
+            continue  # a read-only folder, or removed meanwhile: left as it is
+    return gone
+
+
+class FolderLock:
+    """One run at a time in an output folder: an exclusive ``flock`` of the folder itself, held from
+    :meth:`take` to :meth:`release` (or the process's end: a killed run leaves no lock behind). Where the
+    file system has no such locks, none is taken."""
+
+    def __init__(self, what: str, refusal: str | None = None):
+        self.what, self.refusal, self.fd = what, refusal, None
+
+    def take(self, folder: str) -> None:
+        import fcntl
+
+        if self.fd is not None:
+            return
+        try:
+            fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        except OSError:
+            return
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise RcqError(self.refusal or f"{self.what}: another rcq {self.what} is writing into {folder!r} (two at "
+                           "once would move or overwrite each other's files); wait for it to end, or choose another "
+                           "folder") from None
+        except OSError:  # no locks on this file system
+            os.close(fd)
+            return
+        self.fd = fd
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # the lock goes with it
+            self.fd = None
+
+
+def one_run_at_a_time(what: str):
+    """A decorator: the run (a sweep, a study) is given ``_lock``, a :class:`FolderLock` it takes on its output
+    folder once that exists, released when it returns or raises (review31: a second run into the folder
+    moved or overwrote the first's files as it ran)."""
+    import functools
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def run(*args, **kwargs):
+            lock = FolderLock(what)
+            try:
+                return fn(*args, _lock=lock, **kwargs)
+            finally:
+                lock.release()
+
+        return run
+
+    return wrap
+
+
+def refuse_unwritable(out: str) -> None:
+    """Refuse an output folder (or file's folder) that cannot be written, before any work: the nearest folder
+    of ``out`` that exists on a read-only file system, or one this user may not write in (review31: ``rcq
+    compare`` and ``rcq precision`` into a read-only folder worked 13 to 15 s before failing, and a write's
+    failure named rcq's temporary file)."""
+    folder = os.path.abspath(out)
+    while not os.path.isdir(folder) and os.path.dirname(folder) != folder:
+        folder = os.path.dirname(folder)
+    if os.access(folder, os.W_OK | os.X_OK):
+        return
+    try:
+        read_only = bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except OSError:
+        read_only = False
+    why = "it is on a read-only file system" if read_only else f"no permission to write in {folder!r}"
+    raise RcqError(f"cannot write into {out!r}: {why}; give -o a folder you can write to")
+
+
 @contextmanager
 def atomic_path(path: str, suffix: str):
     """Yield a temporary path beside ``path``; rename it over ``path`` on success."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     refuse_folder(path)
-    fd, tmp = tempfile.mkstemp(prefix=".rcq-", suffix=suffix, dir=folder)
+    remove_stale(folder)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=suffix, dir=folder)
+    except OSError as exc:  # said by the output's name and folder, not by the temporary file's
+        if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+            raise RcqError(f"cannot write {os.path.basename(path)!r} into {folder!r}: {exc.strerror}; give -o a "
+                           "folder you can write to") from None
+        raise
     os.close(fd)
     try:
         yield tmp
@@ -67,12 +215,14 @@ def staged(out_dir: str):
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):  # said before the run's work, not after it
         raise FileExistsError(17, "File exists", out_dir)
     refuse_file_above(os.path.join(out_dir, "x"))
+    refuse_unwritable(out_dir)
     stage = []
 
     def put(name: str) -> str:
         if not stage:
             os.makedirs(out_dir, exist_ok=True)
-            stage.append(tempfile.mkdtemp(prefix=".rcq-staged-", dir=out_dir))
+            remove_stale(out_dir)
+            stage.append(tempfile.mkdtemp(prefix=temp_prefix("staged"), dir=out_dir))
         return os.path.join(stage[0], name)
 
     try:

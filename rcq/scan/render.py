@@ -152,7 +152,7 @@ def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
 
     check_render_memory(prep.scan)
     prep = dataclasses.replace(prep, scan=centred(prep.scan))  # the image is the same wherever the scan lies
-    with tempfile.TemporaryDirectory(prefix="rcq-scan-") as tmp:
+    with _scene_folder(None, "scan") as tmp:
         scene = _load(write(prep, os.path.join(tmp, "scene.xml")), raycast)
         img = render(scene, spp=prep.settings.spp)
     if out:
@@ -260,7 +260,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             written[0] += 1
 
     where = None if serial else os.path.dirname(os.path.abspath(out))
-    with _movie_kept(out, n, store), tempfile.TemporaryDirectory(prefix=".rcq-orbit-", dir=where) as tmp, \
+    with _movie_kept(out, n, store), contextlib.closing(store), _scene_folder(where) as tmp, \
             movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
         kept = store.open(_orbit_key(xml, raycast, s.spp, looks), n, progress)
@@ -292,9 +292,14 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
                     if progress:
                         from rcq.analysis.sweep import time_left
 
-                        made = sum(1 for t in seconds if t is not None) - len(kept)
-                        progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s"
-                                 f"{time_left(time.perf_counter() - t0, made, len(todo))}")
+                        made, now = sum(1 for t in seconds if t is not None) - len(kept), time.perf_counter()
+                        if made == 1:  # with the scene's load and the kernel's compilation: an upper bound
+                            t_first = now
+                            left = time_left(now - t0, 1, len(todo)).replace(", about", ", at most about")
+                        else:  # at the pace of the frames since the first (review31: the first's compilation
+                            # was counted in every frame's pace, 12 s left said after frame 1 of 12, 0.4 s taken)
+                            left = time_left(now - t_first, made - 1, len(todo) - 1)
+                        progress(f"frame {k + 1}/{n}: azimuth {angles[k]:g} in {took:.2f} s{left}")
         except BaseException as exc:  # Ctrl-C, a full disk: the frames made are kept for a rerun
             from rcq.errors import Interrupted, interruption, no_space
 
@@ -309,6 +314,17 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     store.remove()  # the movie is in place
     return {"frames": n, "seconds": seconds, "output": out, "images": frames, "azimuths": angles,
             "distance": dist, "kept": len(kept)}
+
+
+def _scene_folder(where: str | None, kind: str = "orbit"):
+    """The temporary folder of a scan's written scene and volume (an orbit's beside the movie for a cluster's
+    workers, else in the system's temporary folder), named as rcq's own (:func:`rcq.io.images.temp_prefix`):
+    one a killed render left (the whole volume as float32: 512 MB for a 512^3 scan, review31) is removed by
+    the next run there."""
+    from rcq.io.images import remove_stale, temp_prefix
+
+    remove_stale(where if where is not None else tempfile.gettempdir())
+    return tempfile.TemporaryDirectory(prefix=temp_prefix(kind), dir=where)
 
 
 @contextlib.contextmanager
@@ -336,7 +352,9 @@ def _movie_kept(out: str, n: int, store) -> None:
 
 def _orbit_key(xml: str, raycast: dict | None, spp: int, looks) -> dict:
     """What makes an orbit's frames: rcq's code, the written scene and its data, the options, the cameras."""
+    import hashlib
     import json
+    import re
 
     import mitsuba as mi
 
@@ -344,7 +362,10 @@ def _orbit_key(xml: str, raycast: dict | None, spp: int, looks) -> dict:
     from rcq.io.scene import scene_files
 
     folder = os.path.dirname(xml)
-    key = {"rcq": code_version(), "scene_sha256": file_digest(xml), "variant": mi.variant(), "spp": spp,
+    with open(xml, encoding="utf-8") as fh:  # its comments left out: they name the scan as given (review31: a
+        # resume from another folder, ``../ct.nii``, found "scene file changed" and rendered every frame again)
+        scene = hashlib.sha256(re.sub(r"<!--.*?-->", "", fh.read(), flags=re.DOTALL).encode()).hexdigest()
+    key = {"rcq": code_version(), "scene_sha256": scene, "variant": mi.variant(), "spp": spp,
            "files": {os.path.relpath(f, folder): file_digest(f) for f in scene_files(xml, {})},
            "raycast": sorted((raycast or {}).items()), "looks": looks}
     return json.loads(json.dumps(key, default=str))  # as it reads back from frames.json
@@ -358,9 +379,15 @@ class FrameStore:
     per frame but the frame (a table of all frames' times rewritten each frame took 146 s of 167 for 1440)."""
 
     def __init__(self, out: str):
+        from rcq.io.images import FolderLock
+
         folder, name = os.path.split(os.path.abspath(out))
         self.folder = os.path.join(folder, f".{name}.frames")
         self.made = 0
+        # one orbit at a time into a movie (review31: a second one of other settings emptied the first's store
+        # as it rendered, and the movie was whichever finished last, both saying they wrote it)
+        self.lock = FolderLock("--orbit", f"--orbit: another rcq render --orbit is writing {out!r} (its frames in "
+                               f"{self.folder}); wait for it to end, or give -o another name")
 
     def _png(self, k: int) -> str:
         return os.path.join(self.folder, f"frame_{k:05d}.png")
@@ -376,6 +403,7 @@ class FrameStore:
         path = os.path.join(self.folder, "key.json")
         old = None
         if os.path.isdir(self.folder):
+            self.lock.take(self.folder)
             try:
                 with open(path, encoding="utf-8") as fh:
                     old = json.load(fh)
@@ -386,6 +414,7 @@ class FrameStore:
                 progress(f"stored frames in {self.folder} are of another render "
                          f"({', '.join(differences(old, key))} changed): rendered again")
             shutil.rmtree(self.folder, ignore_errors=True)
+            self.lock.release()
             old = None
         got = {}
         if old is not None:
@@ -395,6 +424,7 @@ class FrameStore:
                     got[k] = took
         else:
             os.makedirs(self.folder, exist_ok=True)
+            self.lock.take(self.folder)
             with atomic_path(path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
                 json.dump(key, fh)
         if got and progress:
@@ -441,6 +471,11 @@ class FrameStore:
         import shutil
 
         shutil.rmtree(self.folder, ignore_errors=True)
+        self.close()
+
+    def close(self) -> None:
+        """The store's lock released (the frames stay, for a rerun)."""
+        self.lock.release()
 
 
 def write_movie(path: str, frames: list, fps: int = 24) -> None:
