@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -194,9 +195,14 @@ OPTIONS: tuple[Option, ...] = (
            "quadrature error summed over the 8^3-voxel blocks it crosses (`rcq.march.adaptive`), between "
            "h/64 and h/`samples_per_voxel`; `order=\"post\"` with a `linear` or `window` TF, or physical "
            "mode without scattering; refused with `pre`, `preintegrated`, `levoy`, opacity_correction=false, "
-           "and a gridvolume with `filter_type=\"nearest\"` or a `wrap_mode` other than `clamp`",
+           "and a gridvolume with `filter_type=\"nearest\"` or a `wrap_mode` other than `clamp`; with "
+           "`accumulation_bits` the bound leaves the buffer's rounding out (a warning below 16 bits: 8 bits "
+           "at 1/255 were 0.15 off, 16 bits 3e-4)",
            lo=1e-6, hi=1.0, zero="uniform", affects=frozenset({"skip"})),
 )
+
+# error_target with fewer accumulation bits than this warns (review36's measure: 8 bits 0.15, 16 bits 3e-4)
+ROUNDING_WARN_BITS = 16
 
 BY_NAME = {o.name: o for o in OPTIONS}
 _scene_io.RAYCAST_OPTIONS = frozenset(BY_NAME)  # for the scene loader's "a raycast option, not a default" hint
@@ -535,6 +541,13 @@ class RaycastOptions:
             if why:
                 raise OptionError(f"raycast: 'error_target' chooses the step from a bound on the quadrature "
                                   f"error of order='post' or physical mode; it cannot be used with {why}")
+            if 0 < o.accumulation_bits < ROUNDING_WARN_BITS:
+                warnings.warn(
+                    f"raycast: error_target={o.error_target:g} bounds the sampling error only, not the rounding "
+                    f"of accumulation_bits={o.accumulation_bits}: each step rounds the buffer by up to half of "
+                    f"2^-{o.accumulation_bits}, and the short steps a target asks for add up (8 bits at "
+                    "error_target=1/255: 0.15 from the float image, where samples_per_voxel=2 is 0.0067); use "
+                    f"accumulation_bits >= {ROUNDING_WARN_BITS} (16: 3e-4) or error_target=0", stacklevel=4)
         self._check_volume_tf()
 
     def _check_volume_tf(self) -> None:

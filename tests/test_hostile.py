@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from rcq import cli, io
-from rcq.analysis.study import SECTIONS
 from rcq.errors import SceneError
 from rcq.io.volfile import HEADER, check_vol, write_vol
 from tests.conftest import grid_scene, scene_path
@@ -150,15 +149,3 @@ def test_killed_sweep_resumes(tmp_path):
     assert proc.returncode == 0
     assert proc.stdout.count("done before, kept") >= 2
     assert (out / "results.json").is_file()
-
-
-def test_killed_study_resumes(tmp_path):
-    out = tmp_path / "st"
-    argv = ["study", "-o", str(out), "--quick"]
-    # the progress line of each finished section ends "[k/N]", N the number of sections
-    assert _run_and_kill(argv, f"/{len(SECTIONS)}]", 3, tmp_path, timeout=170) == 3
-    proc = subprocess.run([sys.executable, "-m", "rcq.cli", *argv], capture_output=True, text=True, cwd=tmp_path,
-                          timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert proc.stdout.count("done before, kept") >= 3
-    assert (out / "index.html").is_file()

@@ -13,9 +13,19 @@ from rcq.analysis.study import SECTIONS
 
 
 def test_quick_study(tmp_path, capsys):
+    """The quick study, killed (SIGKILL, as a batch system's hard limit does) after three sections and resumed:
+    the resumed run keeps the three and its page, numbers and figures are checked below. (The killed run and
+    the resume were a test of their own in test_hostile.py, which ran the whole quick study a second time.)"""
+    from tests.test_hostile import _run_and_kill
+
     out = tmp_path / "study"
-    assert cli.main(["study", "-o", str(out), "--quick"]) == 0
+    argv = ["study", "-o", str(out), "--quick"]
+    # the progress line of each finished section ends "[k/N]", N the number of sections
+    assert _run_and_kill(argv, f"/{len(SECTIONS)}]", 3, tmp_path, timeout=170) == 3
+    assert not (out / "index.html").exists()
+    assert cli.main(argv) == 0
     printed = capsys.readouterr().out
+    assert printed.count("done before, kept") >= 3
     assert f"[{len(SECTIONS)}/{len(SECTIONS)}]" in printed  # progress, one line per experiment
     res = json.load(open(out / "results.json", encoding="utf-8"))
     page = open(out / "index.html", encoding="utf-8").read()

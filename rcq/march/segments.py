@@ -6,13 +6,15 @@ segments: segment j spans
 
 .. math::
 
-    s_j = \max(t_0 - o + j\,\Delta t,\ t_0), \qquad
+    s_j = \min(\max(t_0 - o + j\,\Delta t,\ t_0),\ e_j), \qquad
     e_j = \begin{cases} t_1 & j = n - 1 \\ \min(t_0 - o + (j+1)\,\Delta t,\ t_1) & \text{else,}\end{cases}
 
 so the segments tile the interval, every one but the first and the last is
 :math:`\Delta t` long, the first is :math:`\Delta t - o` long (the jitter
 offset :math:`o \in [0, \Delta t)`; 0 without jitter) and the last ends
-exactly at :math:`t_1`. A segment is sampled at its midpoint.
+exactly at :math:`t_1`. (The clamp to :math:`e_j` matters only in float32, where a last start
+:math:`t_0 + j\,\Delta t` can round past :math:`t_1`: such a segment has length 0.) A segment is sampled at
+its midpoint.
 
 The camera march, the shadow march and the float64 twin all call these
 functions, with Dr.Jit arrays (``xp=dr``) or NumPy float64 arrays

@@ -346,3 +346,21 @@ def test_refused_on_reads_the_bound_does_not_model(field, value):
     setattr(grid, field, value)
     with pytest.raises(SceneError, match=f"error_target.*{value!r}"):
         make_plan(grid, opts)
+
+
+def test_error_target_with_few_accumulation_bits_warns_that_rounding_is_not_bounded():
+    """``error_target=1/255`` with ``accumulation_bits=8``: the bound covers the quadrature error only, and the
+    short steps it asks for each round the 8-bit buffer (review36 measured the image 0.15 from the float image,
+    where the uniform f = 2 at 8 bits is 0.0067; at 16 bits 1.7e-4 to 2.8e-4). Below 16 bits the options now
+    warn, naming both options; at 16 bits and without fixed point they do not."""
+    import warnings
+
+    from rcq.options import RaycastOptions
+
+    with pytest.warns(UserWarning, match=r"error_target=0.00392.*accumulation_bits=8"):
+        RaycastOptions(error_target=LSB, accumulation_bits=8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        RaycastOptions(error_target=LSB, accumulation_bits=16)
+        RaycastOptions(error_target=LSB)
+        RaycastOptions(accumulation_bits=8)

@@ -89,3 +89,25 @@ def test_a_step_per_ray():
                                      np.array(off), xp=segments.NUMPY)
         for r in range(2):
             assert (s[r], e[r]) == expected[r][j] == (s_np[r], e_np[r])  # exact in binary
+
+
+def test_a_last_segment_never_has_a_negative_length():
+    """float32 intervals whose length is a whole number of steps (k dt rounded, then added to t0): for some the
+    division in ``count`` rounds (t1 - t0)/dt up past k, so n = k + 1 and the last segment's start t0 + k dt
+    (one rounding, fma) lies up to an ulp past t1. Its length was then negative (review36: 42 of these 2 M,
+    down to -2.4e-7), and a negative length gives a negative corrected opacity. The start is now clamped to the
+    end: such a segment has length 0, every other length is unchanged."""
+    rng = np.random.default_rng(1)
+    n_rays = 2_000_000
+    t0 = rng.uniform(0, 10, n_rays).astype(np.float32)
+    rng.uniform(0, 3, n_rays)  # (a draw of review36's probe, kept so that the same dt and k follow)
+    dt = np.float32(0.25 / 64 * rng.choice([1, 0.7, 3.1]))
+    t1 = (t0 + (rng.integers(1, 400, n_rays) * dt).astype(np.float32)).astype(np.float32)
+    T0, T1, DT = mi.Float(t0), mi.Float(t1), mi.Float(dt)
+    n = segments.count(T0, T1, DT)
+    s, e = segments.bounds(n - 1.0, T0, T1, DT, n)
+    unclamped = np.array(dr.fma(n - 1.0, DT, T0))
+    assert (unclamped > t1).sum() > 0  # the case arises in these intervals (42 of them)
+    length = np.array(e - s)
+    assert length.min() >= 0.0
+    assert np.array_equal(np.array(s)[unclamped <= t1], np.maximum(unclamped, t0)[unclamped <= t1])
