@@ -14,7 +14,10 @@ def test_precision_study_quick(tmp_path, capsys):
     for name in ("fig10_error_vs_bits.png", "fig10.csv", "fig11_fog_lsb.png", "fig12_13_buffers.png",
                  "sqrt_encoding.png", "sqrt.csv", "precision.json"):
         assert (out / name).stat().st_size > 100, name
-    res = json.load(open(out / "precision.json", encoding="utf-8"))
+    def refuse(name):  # strict JSON (RFC 8259): no NaN or Infinity, which Python's json writes by default
+        raise AssertionError(f"precision.json holds {name}")
+
+    res = json.load(open(out / "precision.json", encoding="utf-8"), parse_constant=refuse)
     for comp, c in res["fig10"]["curves"].items():
         # Error falls as bits rise (8 -> 24 bits, every count), from several LSBs to far below one; not
         # bit by bit (11 bits: 9.8 LSB, against 4.1 at 10), so every 4th count.

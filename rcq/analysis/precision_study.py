@@ -154,7 +154,13 @@ def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict
     progress("sqrt encoding: " + ", ".join(f"{r[0]}: {r[2]:.2f}" + ("" if r[3] is None else f" ({r[3]:.2f} medium)")
                                            for r in sq_rows) + " LSB mean error")
 
+    from rcq.analysis.study import finite_json
+
+    notes: dict = {}  # strict JSON, as the study's and the sweep's (review31): a non-finite number as null
+    table = finite_json(results, notes)
+    if notes:
+        table["non_finite"] = notes  # each null that was Infinity or NaN, by path
     with io.atomic_path(put("precision.json"), ".json") as tmp, \
              open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(results, fh, indent=2)
+        json.dump(table, fh, indent=2, allow_nan=False)
     return results
