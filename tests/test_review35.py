@@ -182,18 +182,10 @@ def test_packing_benchmark_takes_the_variant(tmp_path):
 
 def _ortho_scene(integrator, pixel_format="rgba", env=None, spp=64):
     """A 16 x 16 orthographic view twice as wide as a grid cube (its corners miss the volume), no
-    environment emitter unless ``env`` (as tests/test_review19.py's)."""
-    import mitsuba as mi
+    environment emitter unless ``env``: tests/test_review19.py's scene."""
+    from tests.test_review19 import _no_sky_scene
 
-    from tests.conftest import grid_scene
-
-    rng = np.random.default_rng(7)
-    sensor = {"type": "orthographic", "film": {"type": "hdrfilm", "width": 16, "height": 16,
-                                               "pixel_format": pixel_format, "rfilter": {"type": "box"}},
-              "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
-              @ mi.ScalarTransform4f().scale([1.6, 1.6, 1]),
-              "sampler": {"type": "independent", "sample_count": spp}}
-    return mi.load_dict(grid_scene(rng.random((8, 8, 8)), integrator=integrator, sensor=sensor, env=env))
+    return _no_sky_scene(integrator, pixel_format=pixel_format, env=env, spp=spp)
 
 
 def test_exact_reference_renders_an_orthographic_camera(monkeypatch):
