@@ -99,6 +99,17 @@ print(peak / scan.data.nbytes)
 """
 
 
+def _peak_env() -> dict:
+    """The peak subprocesses' environment: glibc's mmap threshold fixed at its initial 128 KiB. By default
+    glibc raises it after a large block is freed, so whether ITK's buffers come from mmap or the heap (and
+    the peak RSS counted) depended on the process's earlier allocations: the same DICOM reading measured 2.01
+    in the fresh clone's wheel install and 0.96 in an editable one (session 10). Fixed, both give 1.00-1.03,
+    and the copy this checks against (SimpleITK's GetArrayFromImage) still 2.03."""
+    import os
+
+    return {**os.environ, "MALLOC_MMAP_THRESHOLD_": "131072"}
+
+
 def _can_measure_peak() -> bool:
     """Whether this Linux lets a process reset its peak RSS (VmHWM), as the peak tests' subprocesses do."""
     try:
@@ -134,7 +145,7 @@ def test_reading_a_scan_holds_its_voxels_once(tmp_path, kind):
     else:
         path, small = _dicom_series(tmp_path / "ct", data), _dicom_series(tmp_path / "small", data[:4, :8, :8])
     out = subprocess.run([sys.executable, "-c", _PEAK, path, str(tmp_path / "want.npy"), small], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, env=_peak_env())
     assert out.returncode == 0, out.stderr
     ratio = float(out.stdout.split()[-1])
     assert ratio < 1.5, ratio
@@ -481,7 +492,7 @@ def test_reading_a_vti_holds_few_copies_of_its_voxels(tmp_path, compress):
     path = _vti(tmp_path / "ct.vti", data, compress)
     small = _vti(tmp_path / "small.vti", data[:4, :8, :8], compress)
     out = subprocess.run([sys.executable, "-c", _PEAK, path, str(tmp_path / "want.npy"), small], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, env=_peak_env())
     assert out.returncode == 0, out.stderr
     ratio = float(out.stdout.split()[-1])
     assert ratio < 2.5, ratio
@@ -534,7 +545,7 @@ def test_a_percentile_preset_is_resolved_without_a_float64_copy_of_the_scan(tmp_
     data = np.random.default_rng(0).integers(0, 4000, size=(40, 384, 384)).astype(np.int16)
     np.save(tmp_path / "t1.npy", data)
     out = subprocess.run([sys.executable, "-c", _RESOLVE_PEAK, str(tmp_path / "t1.npy")], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, env=_peak_env())
     assert out.returncode == 0, out.stderr
     ratio = float(out.stdout.split()[-1])
     assert ratio < 5, ratio
