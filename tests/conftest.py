@@ -11,8 +11,16 @@ from __future__ import annotations
 
 import gc
 import os
+import signal
 
 import pytest
+
+# A suite started in the background of a non-interactive shell (`bash run.sh test &`, nohup) inherits SIGINT
+# ignored (POSIX: asynchronous lists get SIG_IGN for SIGINT), and so would every rcq the tests start: the
+# Ctrl-C tests then saw SIGINT do nothing (rcq study exited 0; session 10's fresh clones, four tests). A
+# terminal's Ctrl-C is what they test, so the default handler is put back; exec resets a handled signal.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 import rcq
 import rcq.scenes
