@@ -226,6 +226,45 @@ def _tf_colour_bound(tf) -> float:
     return float(max(np.max(tf.color), np.max(tf.outside_color)))
 
 
+def _light_bound(light, grid: Grid) -> float:
+    """The largest irradiance channel ``light`` gives a point of ``grid``'s box (inf: a point light on or in
+    the box's world-axis-aligned bounds)."""
+    top = float(max(light.color))
+    if light.kind != "point" or top <= 0.0:
+        return max(top, 0.0)
+    corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ grid.to_world.T
+    lo, hi = corners[:, :3].min(0), corners[:, :3].max(0)
+    p = np.asarray(light.vector, np.float64)
+    d2 = float(np.sum((p - np.clip(p, lo, hi)) ** 2))
+    return top / d2 if d2 > 0.0 else float("inf")
+
+
+def colour_bound(plan: MarchPlan, lights, environment: float = 0.0) -> float:
+    """An upper bound on the colour channels a sample of ``plan`` hands the compositor: the TF's colours,
+    times Blinn-Phong's ambient and diffuse factors plus its highlight (``rcq.optics.shade``), or physical
+    mode's single-scattering source, albedo times the phase function's peak times the lights, plus twice
+    the ``environment``'s radiance (its balance-heuristic estimate). Fixed point sizes its colour buffer by
+    it (:func:`rcq.optics.composite.fixed.headroom_for`)."""
+    opts = plan.opts
+    if opts.physical:
+        if plan.source is None:
+            return 0.0
+        sc = plan.grid
+        g = abs(float(sc.phase_g or 0.0))
+        peak = (1.0 + g) / (4.0 * np.pi * (1.0 - g) ** 2) if g < 1.0 else float("inf")
+        return abs(float(sc.albedo or 0.0)) * (peak * sum(_light_bound(li, sc) for li in lights)
+                                               + 2.0 * environment)
+    tf = opts.tf
+    kind = getattr(tf, "kind", None)
+    top = _tf_colour_bound(tf) if kind in ("linear", "window") else (
+        float(np.max(tf.color)) if kind == "levoy" else 1.0)
+    if opts.shading == "none":
+        return top
+    E = sum(_light_bound(li, plan.grid) for li in lights)
+    v = lambda x: float(x) if isinstance(x, (int, float)) else float(dr.max(x)[0])  # noqa: E731
+    return top * (v(opts.ambient) + v(opts.diffuse) * E) + v(opts.specular) * E
+
+
 #: an envmap's largest texel by its data array's JIT index (the last one asked)
 _ENV_MAX: dict[int, float] = {}
 
@@ -681,9 +720,9 @@ class VolumeRenderer:
         lights, view = self._lights_and_view(scene)
         behind = self.behind(scene, grids)
         if len(grids) == 1:
-            return [make_plan(grids[0], self.options.for_volume(self._tf_key(grids[0])),
-                              self._volume_lights(grids[0], lights), view,
-                              scatter=self.scattering(scene), caches=self.caches, behind=behind)]
+            return self._size_fixed_buffer(scene, [make_plan(
+                grids[0], self.options.for_volume(self._tf_key(grids[0])), self._volume_lights(grids[0], lights),
+                view, scatter=self.scattering(scene), caches=self.caches, behind=behind)], lights)
         # single scattering: each volume's samples with its own albedo and phase; shadow rays through
         # every volume (rcq.march.scatter.media_shadow_transmittance)
         plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), self._volume_lights(g, lights), view,
@@ -693,6 +732,26 @@ class VolumeRenderer:
             plans = [make_plan(g, self.options.for_volume(self._tf_key(g)), self._volume_lights(g, lights), view,
                                scatter=self.scattering(scene, g), caches=c, with_color=True, behind=behind)
                      for g, c in zip(grids, self._volume_caches, strict=True)]
+        return self._size_fixed_buffer(scene, plans, lights)
+
+    def _size_fixed_buffer(self, scene, plans, lights):
+        """Fixed point: the colour buffer gets the integer bits that the brightest sample colour needs
+        (:func:`colour_bound`), so that shaded colours above 1 keep their hue and brightness (each channel
+        was clipped to 1: a light of irradiance 3 turned an orange (1, 0.5, 0.25) grey, 0.94 at 12 bits);
+        beyond 2^MAX_HEADROOM (a point light in the box) the channels are clipped there, with a warning."""
+        if not self.options.accumulation_bits:
+            return plans
+        lit = [self.scattering(scene, p.grid) if p.source is not None else None for p in plans]
+        env = environment_bound(scene) if any(sc is not None and sc.environment for sc in lit) else 0.0
+        bound = max(colour_bound(p, self._volume_lights(p.grid, lights), env) for p in plans)
+        m = composite.fixed.headroom_for(bound)
+        if bound > 2.0 ** composite.fixed.MAX_HEADROOM:
+            warnings.warn(f"raycast: accumulation_bits={self.options.accumulation_bits}: a sample's colour can "
+                          f"reach {bound:g} here (a point light on or in the volume's box?), more than the "
+                          f"fixed-point buffer's largest range 2^{composite.fixed.MAX_HEADROOM}: channels above "
+                          "it are clipped; use accumulation_bits=0 (float)", stacklevel=4)
+        for p in plans:
+            p.compositor.headroom = m
         return plans
 
     def behind(self, scene, grids=None) -> float:

@@ -73,6 +73,20 @@ def _f64():
 
 _M32 = 0xFFFFFFFF
 
+#: the most integer bits a colour buffer gets above 1 (values up to 2^24): products stay below 2^120, codes
+#: below 2^56 (exact in float64)
+MAX_HEADROOM = 24
+
+
+def headroom_for(bound: float) -> int:
+    """The integer bits a colour buffer needs to hold colours up to ``bound`` unclipped: 0 for bound <= 1,
+    else ceil(log2 bound), at most :data:`MAX_HEADROOM` (an infinite or NaN bound gets that)."""
+    if not bound > 1.0:
+        return 0
+    if not np.isfinite(bound):
+        return MAX_HEADROOM
+    return min(int(np.ceil(np.log2(bound))), MAX_HEADROOM)
+
 
 def mul128(a, b):
     """Full 64 x 64 -> 128-bit product of UInt64 arrays, as (hi, lo)."""
@@ -101,13 +115,14 @@ def shift_round(h, l, s: int, rounding: str):
     return (h << (64 - s)) | (l >> s)
 
 
-def quantize(x, bits: int, rounding: str):
-    """Float32 or float64 x in [0, 1] -> UInt64 code ``Q_N(x)`` (clamped to [0, 2^bits]), exactly.
+def quantize(x, bits: int, rounding: str, top: float = 1.0):
+    """Float32 or float64 x in [0, top] -> UInt64 code ``Q_N(x)`` (clamped to [0, top 2^bits]), exactly.
 
-    ``nearest`` rounds half up. See the module docstring for why it is exact.
+    ``nearest`` rounds half up. See the module docstring for why it is exact (``top`` is a power of two
+    up to 2^MAX_HEADROOM: the scaling stays exact, the codes below 2^63).
     """
     F = _f64()
-    y = dr.clip(F(x), 0.0, 1.0) * float(2**bits)
+    y = dr.clip(F(x), 0.0, top) * float(2**bits)
     k = dr.floor(y)
     if rounding == "nearest":
         k = dr.select(y - k >= 0.5, k + 1.0, k)
@@ -118,33 +133,36 @@ def to_float(k, bits: int):
     return mi.Float(_f64()(k) * (1.0 / float(2**bits)))
 
 
-def ftb_step(iC, iA, ic, ia, bits: int, rounding: str):
-    """One front-to-back step on integers; iC, ic are lists of 3 UInt64."""
+def ftb_step(iC, iA, ic, ia, bits: int, rounding: str, headroom: int = 0):
+    """One front-to-back step on integers; iC, ic are lists of 3 UInt64; the colours saturate at
+    2^headroom (codes up to 2^(bits + headroom)), the opacity at 1."""
     U = _u64()
     one = U(1 << bits)
+    top = U(1 << (bits + headroom))
     y = one - iA  # 1 - A, exact
     out = []
     for cC, cc in zip(iC, ic, strict=True):
         ph, pl = mul128(cc, ia)  # c alpha: 2N bits
         h1, l1 = mul128(pl, y)  # (c alpha)(1 - A): up to 3N bits
-        h = h1 + ph * y
-        out.append(dr.minimum(cC + shift_round(h, l1, 2 * bits, rounding), one))
+        h = h1 + ph * y  # below 2^(3 bits + headroom) <= 2^120
+        out.append(dr.minimum(cC + shift_round(h, l1, 2 * bits, rounding), top))
     ah, al = mul128(ia, y)
     iA = dr.minimum(iA + shift_round(ah, al, bits, rounding), one)
     return out, iA
 
 
-def btf_step(iC, ic, ia, bits: int, rounding: str):
-    """One back-to-front step on integers: C (1 - alpha) + c alpha."""
+def btf_step(iC, ic, ia, bits: int, rounding: str, headroom: int = 0):
+    """One back-to-front step on integers: C (1 - alpha) + c alpha (colours saturating at 2^headroom)."""
     U = _u64()
     one = U(1 << bits)
+    top = U(1 << (bits + headroom))
     keep = one - ia
     out = []
     for cC, cc in zip(iC, ic, strict=True):
         h1, l1 = mul128(cC, keep)
         h2, l2 = mul128(cc, ia)
         h, l = add128(h1, l1, h2, l2)
-        out.append(dr.minimum(shift_round(h, l, bits, rounding), one))
+        out.append(dr.minimum(shift_round(h, l, bits, rounding), top))
     return out
 
 
@@ -179,11 +197,15 @@ class FixedBTFState:
 
 
 class FixedFrontToBack:
+    """``headroom`` m: the colour buffer holds [0, 2^m] with N fractional bits (codes up to 2^(N+m)), so
+    that shaded colours above 1 keep their hue and brightness; the opacity buffer holds [0, 1]."""
+
     reverse = False
     uses_alpha = True
 
-    def __init__(self, bits: int, rounding: str, termination: float, with_color: bool):
+    def __init__(self, bits: int, rounding: str, termination: float, with_color: bool, headroom: int = 0):
         self.bits, self.rounding, self.with_color = bits, rounding, with_color
+        self.headroom = headroom
         self.stop = termination > 0
         # stop once A >= 1 - termination (A in units of 2^-bits)
         self.limit = int(np.ceil((1.0 - termination) * 2**bits)) if self.stop else 0
@@ -197,8 +219,9 @@ class FixedFrontToBack:
         if color is None:
             ic = [_u64()(0)] * 3
         else:
-            ic = [quantize(color[j], self.bits, self.rounding) for j in range(3)]
-        C, A = ftb_step([state.C0, state.C1, state.C2], state.A, ic, ia, self.bits, self.rounding)
+            top = float(2**self.headroom)
+            ic = [quantize(color[j], self.bits, self.rounding, top) for j in range(3)]
+        C, A = ftb_step([state.C0, state.C1, state.C2], state.A, ic, ia, self.bits, self.rounding, self.headroom)
         return FixedFTBState(C[0], C[1], C[2], A)
 
     def alive(self, state):
@@ -217,24 +240,30 @@ class FixedFrontToBack:
 
 
 class FixedBackToFront:
+    """``headroom``: as :class:`FixedFrontToBack`'s (the background starts the buffer, clipped to 2^m)."""
+
     reverse = True
     uses_alpha = True
 
-    def __init__(self, bits: int, rounding: str, with_color: bool):
+    def __init__(self, bits: int, rounding: str, with_color: bool, headroom: int = 0):
         self.bits, self.rounding, self.with_color = bits, rounding, with_color
+        self.headroom = headroom
 
     def init(self, n, background=None):
         U = _u64()
         if background is None:
             return FixedBTFState(dr.zeros(U, n), dr.zeros(U, n), dr.zeros(U, n))
         bg = background if isinstance(background, (tuple, list)) else mi.Color3f(background)
-        q = [quantize(bg[j], self.bits, self.rounding) + dr.zeros(U, n) for j in range(3)]
+        top = float(2**self.headroom)
+        q = [quantize(bg[j], self.bits, self.rounding, top) + dr.zeros(U, n) for j in range(3)]
         return FixedBTFState(*q)
 
     def step(self, state, tau, color, alpha=None):
         ia = _opacity_code(tau, alpha, self.bits, self.rounding)
-        ic = [_u64()(0)] * 3 if color is None else [quantize(color[j], self.bits, self.rounding) for j in range(3)]
-        C = btf_step([state.C0, state.C1, state.C2], ic, ia, self.bits, self.rounding)
+        top = float(2**self.headroom)
+        ic = [_u64()(0)] * 3 if color is None else [quantize(color[j], self.bits, self.rounding, top)
+                                                    for j in range(3)]
+        C = btf_step([state.C0, state.C1, state.C2], ic, ia, self.bits, self.rounding, self.headroom)
         return FixedBTFState(*C)
 
     def alive(self, state):

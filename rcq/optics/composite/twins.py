@@ -45,13 +45,13 @@ def composite_ref(colors, alphas, background=None, *, compositing: str = "front_
 # integer twin: the report's arithmetic on exact rationals
 
 
-def code(x, bits: int, rounding: str) -> int:
-    """The N-bit code of a value x, clamped to [0, 1]: floor(x 2^N), or floor(x 2^N + 1/2) for nearest.
+def code(x, bits: int, rounding: str, top: int = 1) -> int:
+    """The N-bit code of a value x, clamped to [0, top]: floor(x 2^N), or floor(x 2^N + 1/2) for nearest.
 
     x is anything :class:`~fractions.Fraction` takes exactly: int, float,
     Fraction, ``"3/256"``; a NumPy float is read through ``float`` (exact).
     """
-    return _to_grid(min(max(_exact(x), Fraction(0)), Fraction(1)), bits, rounding)
+    return _to_grid(min(max(_exact(x), Fraction(0)), Fraction(top)), bits, rounding)
 
 
 def _exact(x) -> Fraction:
@@ -65,13 +65,13 @@ def _to_grid(x: Fraction, bits: int, rounding: str) -> int:
     return math.floor(y + Fraction(1, 2)) if rounding == "nearest" else math.floor(y)
 
 
-def _write(x: Fraction, bits: int, rounding: str) -> Fraction:
-    """One buffer write: x >= 0 rounded to N bits, saturated at 1."""
-    return min(Fraction(_to_grid(x, bits, rounding), 2**bits), Fraction(1))
+def _write(x: Fraction, bits: int, rounding: str, top: int = 1) -> Fraction:
+    """One buffer write: x >= 0 rounded to N bits, saturated at ``top``."""
+    return min(Fraction(_to_grid(x, bits, rounding), 2**bits), Fraction(top))
 
 
 def composite_int_ref(colors, alphas, background=None, *, compositing: str = "front_to_back",
-                      accumulation_bits: int = 8, rounding: str = "nearest"):
+                      accumulation_bits: int = 8, rounding: str = "nearest", headroom: int = 0):
     r"""Integer twin of :func:`rcq.composite` in fixed point: the report's section 3 on exact rationals.
 
     Every value is a :class:`~fractions.Fraction` :math:`k/2^N`. Each input
@@ -97,6 +97,11 @@ def composite_int_ref(colors, alphas, background=None, *, compositing: str = "fr
             the buffer as :func:`rcq.composite` adds it, in float64:
             ``C + (1 - A) * background``.
 
+        headroom: m, the colour buffer's integer bits: colours (and the
+            back-to-front background) are coded clamped to :math:`2^m`
+            and the colour buffer saturates there, the opacity at 1 (the
+            renderer's shaded colours above 1: ``FixedFrontToBack``).
+
     Returns:
         ``(C (rays, 3), A (rays,) or None)`` as float64 arrays of the
         buffer's values (exact: :math:`k/2^N` with N <= 32).
@@ -111,8 +116,11 @@ def composite_int_ref(colors, alphas, background=None, *, compositing: str = "fr
         raise OptionError(f"composite_int_ref: 'accumulation_bits' must be an integer from 1 to 32 "
                           f"(got {accumulation_bits!r})")
     bits = int(accumulation_bits)
+    top = 2 ** int(headroom)
     q = lambda x: Fraction(code(x, bits, rounding), 2**bits)  # noqa: E731
+    qc = lambda x: Fraction(code(x, bits, rounding, top), 2**bits)  # noqa: E731
     R = lambda x: _write(x, bits, rounding)  # noqa: E731
+    Rc = lambda x: _write(x, bits, rounding, top)  # noqa: E731
     rays = len(alphas)
     if background is not None and np.ndim(background) == 1:
         background = [background] * rays
@@ -121,17 +129,17 @@ def composite_int_ref(colors, alphas, background=None, *, compositing: str = "fr
     for r in range(rays):
         a_seq = [q(x) for x in alphas[r]]
         n = len(a_seq)
-        c_seq = [[Fraction(0)] * 3] * n if colors is None else [[q(x) for x in colors[r][k]] for k in range(n)]
+        c_seq = [[Fraction(0)] * 3] * n if colors is None else [[qc(x) for x in colors[r][k]] for k in range(n)]
         if compositing == "front_to_back":
             C, A = [Fraction(0)] * 3, Fraction(0)
             for c, a in zip(c_seq, a_seq, strict=True):
-                C = [min(Cj + R(cj * a * (1 - A)), Fraction(1)) for Cj, cj in zip(C, c, strict=True)]
+                C = [min(Cj + Rc(cj * a * (1 - A)), Fraction(top)) for Cj, cj in zip(C, c, strict=True)]
                 A = min(A + R(a * (1 - A)), Fraction(1))
             A_out[r] = float(A)
         else:
-            C = [Fraction(0)] * 3 if background is None else [q(x) for x in background[r]]
+            C = [Fraction(0)] * 3 if background is None else [qc(x) for x in background[r]]
             for c, a in zip(reversed(c_seq), reversed(a_seq), strict=True):
-                C = [R(Cj * (1 - a) + cj * a) for Cj, cj in zip(C, c, strict=True)]
+                C = [Rc(Cj * (1 - a) + cj * a) for Cj, cj in zip(C, c, strict=True)]
         C_out[r] = [float(x) for x in C]
     if compositing == "back_to_front":
         return C_out, None
