@@ -989,7 +989,7 @@ class VolumeRenderer:
             pieces = media_pieces(scene, media, ray.o, ray.d, ray.maxt, active, start,
                                   shapes=[p.grid.shapes for p in plans])
             C, T, steps = march_volumes(plans, ray.o, ray.d, ray.maxt, active, pieces, background=bg,
-                                        jitter=jitter)
+                                        jitter=jitter, keep=keep)
             return C, T, L_env, steps
         if not self._box_path:
             g = plan.grid
@@ -1245,7 +1245,9 @@ class VolumeRenderer:
     def sample(self, scene, ray, active=True, sampler=None, plan=None, camera_medium=_SENSORS, alpha=False):
         """``(L, aovs)`` of camera rays; ``alpha=True``: ``(L, aovs, valid)``, ``valid`` the mask Mitsuba's
         render turns into an ``rgba`` film's A (see :meth:`alpha_mask`)."""
-        C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium)
+        keep = {} if self.options.opacity_aov else None
+        C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
+                                        keep=keep)
         back_to_front = self.options.compositing == "back_to_front"
         if self.count_samples:
             self.last_steps = steps
@@ -1257,7 +1259,9 @@ class VolumeRenderer:
         if self.options.opacity_aov:
             if T is None:
                 raise OptionError("opacity_aov needs compositing='front_to_back' (back to front keeps no A)")
-            aovs = [1.0 - T]
+            # from the compositing state (the compensated optical depth, or the fixed-point buffer's A): the
+            # float32 1 - T kept few digits of a thin A (8e-7 was 3 % off)
+            aovs = [keep["compositor"].opacity(keep["acc"])]
         if alpha:
             return L, aovs, self.alpha_mask(scene, T, active, sampler, self.sensor, self.options.hide_emitters)
         return L, aovs

@@ -101,3 +101,49 @@ def test_fixed_point_warns_of_a_point_light_inside_the_box():
     with pytest.warns(UserWarning, match="largest range 2\\^24"):
         img = _img(_shaded(12, light=light, res=16))
     assert np.all(np.isfinite(img))
+
+
+# --------------------------------------------------------------------------
+# 2. the opacity AOV keeps its relative precision in fog
+
+
+def _slab_aov(alpha, **integ):
+    import sys
+    from pathlib import Path
+
+    from rcq.march.march_ref import march_ref
+    from rcq.volume.grid import find_grid
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_review36 import _flat_tf, _profile, _scene
+
+    scene = mi.load_dict(_scene(_profile(np.full(8, 5.0)),
+                                {"tf": "linear", "tf_points": _flat_tf(alpha), "opacity_aov": True, **integ}))
+    img = np.array(mi.render(scene, spp=1), dtype=np.float64)
+    _, T = march_ref(find_grid(scene), scene.integrator().options, np.array([[0.1, 0.05, 5.0]]),
+                     np.array([[0.0, 0.0, -1.0]]), lights=(), view=(0.0, 0.0, 1.0))
+    return img[..., 3], 1.0 - T[0]
+
+
+@pytest.mark.parametrize("alpha, rtol", [(1e-7, 1e-6), (1e-4, 1e-6), (0.5, 1e-7), (0.9, 1e-7)])
+def test_opacity_aov_keeps_its_digits_in_fog(alpha, rtol):
+    """A uniform slab of 8 voxels of TF opacity alpha per voxel, ``opacity_aov=true``, against the float64
+    twin's 1 - T.
+
+    User's steps: ``mi.load_dict`` with ``opacity_aov=true``; ``mi.render``; channel 3. Before: A = 1 - T
+    in float32: 7.7486e-7 at alpha = 1e-7 against the twin's 8.0000e-7, 3.1 % off (the absolute error
+    1 - T can have, 6e-8). After: A from the compensated optical depth, ``one_minus_exp(tau)``: 7.5e-8
+    relatively; the near-opaque cases (A = 0.996, 1 - 1e-8) are unchanged.
+    """
+    A, ref = _slab_aov(alpha)
+    np.testing.assert_allclose(A, ref, rtol=rtol)
+
+
+def test_opacity_aov_of_fixed_point_is_the_buffers_a():
+    """32-bit fixed point, the same fog slab (A = 8e-7): the AOV is the buffer's A, k / 2^32, itself.
+    Before: 1 - (1 - A) in float32, 7.7486e-7 (13 * 2^-24: T's float32 grid), 3.1 % off; after: 8.0094e-7
+    (the buffer's 8 rounded writes), a multiple of 2^-32 within 0.2 % of the twin."""
+    A, ref = _slab_aov(1e-7, accumulation_bits=32)
+    k = A * 2.0**32
+    np.testing.assert_array_equal(k, np.round(k))
+    np.testing.assert_allclose(A, ref, rtol=2e-3)

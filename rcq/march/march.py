@@ -132,7 +132,8 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     time after a primal march with the same inputs, back-propagating each
     segment's share of the adjoint radiance (reverse mode; see
     :mod:`rcq.march.adjoint`). ``keep`` (a dict): receives the final
-    compositing state as ``keep["acc"]`` (what a replay needs of the primal).
+    compositing state as ``keep["acc"]`` (what a replay needs of the primal) and the compositor as
+    ``keep["compositor"]`` (its ``opacity(acc)``: the opacity AOV).
     """
     a, b, hit, t_near, t_far = local_ray(plan.grid.to_local, o, d)
     active = mi.Bool(active)
@@ -150,12 +151,12 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     if replay is not None:
         acc = replay.unwrap(acc)
     if keep is not None:
-        keep["acc"] = acc
+        keep["acc"], keep["compositor"] = acc, comp
     C, T = comp.finish(acc)
     return C, T, taken
 
 
-def march_volumes(plans: list, o, d, maxt, active, pieces, background=None, jitter=None):
+def march_volumes(plans: list, o, d, maxt, active, pieces, background=None, jitter=None, keep=None):
     """Several volumes along the same rays, composited in ray order with one compositing state.
 
     ``plans[v]`` marches volume v; ``pieces`` are the rays' pieces ``[(t_in,
@@ -166,7 +167,7 @@ def march_volumes(plans: list, o, d, maxt, active, pieces, background=None, jitt
     back to front in reverse, so that the result is the single-volume
     compositing of the concatenated sample sequence. Every plan must share
     the compositor's configuration (``plans[0].compositor`` opens and closes
-    the state). Returns ``(C, T, steps)`` as :func:`march`.
+    the state). Returns ``(C, T, steps)`` as :func:`march`; ``keep`` as there.
     """
     comp = plans[0].compositor
     frames = [local_ray(p.grid.to_local, o, d)[:2] for p in plans]
@@ -178,6 +179,8 @@ def march_volumes(plans: list, o, d, maxt, active, pieces, background=None, jitt
             a, b = frames[v]
             acc, steps = _march_interval(plan, acc, a, b, o, d, t0, t1, active & (which == v) & (t1 > t0), jitter)
             taken += steps
+    if keep is not None:
+        keep["acc"], keep["compositor"] = acc, comp
     C, T = comp.finish(acc)
     return C, T, taken
 

@@ -26,6 +26,10 @@ state) with:
 * ``alive(state)``: the early-termination mask, or None if it never stops;
 * ``finish(state)``: ``(C, T)`` as float32; ``C`` includes the background for
   the back-to-front strategies (it starts the buffer), ``T`` is None there;
+* ``opacity(state)``: the accumulated opacity A as float32, kept relatively
+  precise for thin A (from the compensated optical depth, or the fixed-point
+  buffer itself), None back to front; asked only for the opacity AOV, so the
+  march's kernel holds it only then;
 * fixed point only, ``buffer(state)``: ``([C0, C1, C2], A or None)``, the
   buffer's integers k (values k / 2^N), exactly.
 """

@@ -238,6 +238,10 @@ class FixedFrontToBack:
         C = mi.Color3f(to_float(state.C0, b), to_float(state.C1, b), to_float(state.C2, b))
         return (C if self.with_color else None), 1.0 - to_float(state.A, b)
 
+    def opacity(self, state):
+        """The buffer's A itself (``1 - T`` in float32 would round it: 3 % off at A = 8e-7)."""
+        return to_float(state.A, self.bits)
+
 
 class FixedBackToFront:
     """``headroom``: as :class:`FixedFrontToBack`'s (the background starts the buffer, clipped to 2^m)."""
@@ -276,3 +280,6 @@ class FixedBackToFront:
     def finish(self, state):
         b = self.bits
         return mi.Color3f(to_float(state.C0, b), to_float(state.C1, b), to_float(state.C2, b)), None
+
+    def opacity(self, state):
+        return None

@@ -134,6 +134,11 @@ class FloatFrontToBack:
     def finish(self, state):
         return state.C, state.transmittance()
 
+    def opacity(self, state):
+        """A = 1 - T from the compensated optical depth, ``one_minus_exp(tau)``: thin fog keeps its relative
+        precision (the float32 ``1 - T`` of A = 8e-7 was 3 % off)."""
+        return one_minus_exp(state.tau - state.tau_err)
+
 
 class FloatBackToFront:
     reverse = True
@@ -154,3 +159,6 @@ class FloatBackToFront:
 
     def finish(self, state):
         return state.C, None
+
+    def opacity(self, state):
+        return None
