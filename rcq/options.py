@@ -93,9 +93,10 @@ OPTIONS: tuple[Option, ...] = (
            "`linear` (`tf_points`), `window` (`tf_lo`, `tf_hi`), `levoy` (`tf_iso`, `tf_radius`), or a `.json` "
            "file relative to the scene", affects=_TF),
     Option("tf_points", "string", None,
-           "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing, colour and "
-           "opacity per voxel length (or per `opacity_unit_distance`) in [0, 1] (a string in `mi.load_dict` "
-           "too, which refuses a list or an array: `\"; \".join(\" \".join(map(str, row)) for row in points)`)",
+           "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing (also as "
+           "float32), colour and opacity per voxel length (or per `opacity_unit_distance`) in [0, 1] (a string "
+           "in `mi.load_dict` too, which refuses a list or an array: "
+           "`\"; \".join(\" \".join(map(str, row)) for row in points)`)",
            affects=_TF),
     Option("tf_lo", "float", None, "lower end of a `window` TF's window (at most `tf_hi`)", affects=_TF,
            traverse=True),
@@ -436,9 +437,14 @@ class RaycastOptions:
                             raise OptionError(f"raycast: '{key}' must keep the shape {pts[:, cols].shape} "
                                               f"(got {new.shape}); give a new 'tf_points' to change it")
                         pts[:, cols] = new
+                if "tf_points_value" in tf_values:
+                    transfer.check_float32_distinct(pts[:, 0], "'integrator.tf_points_value'")
                 try:
                     plain["tf"] = transfer.LinearTF(pts)
                 except OptionError as e:
+                    if "tf_points_value" in tf_values and "strictly increasing" in str(e):
+                        raise OptionError(f"{e}, assigned through 'integrator.tf_points_value' (float32 values: "
+                                          "points closer than float32's step there become equal)") from None
                     given = [f"'integrator.{k}'" for k in ("tf_points_color", "tf_points_alpha") if k in tf_values]
                     if not given or "must lie in [0, 1]" not in str(e):
                         raise
@@ -489,7 +495,10 @@ class RaycastOptions:
         if kind == "none":
             return None
         if kind == "linear":
-            return transfer.LinearTF(transfer.parse_points(v["tf_points"]))
+            pts = transfer.parse_points(v["tf_points"])
+            if pts.ndim == 2 and pts.shape[0] > 1:
+                transfer.check_float32_distinct(pts[:, 0], "'tf_points'")  # (the rest: LinearTF's checks)
+            return transfer.LinearTF(pts)
         if kind == "window":
             return transfer.WindowTF(v["tf_lo"], v["tf_hi"], color=v["tf_color"], alpha=v["tf_alpha"],
                                      outside_color=v["tf_outside_color"])

@@ -147,3 +147,68 @@ def test_opacity_aov_of_fixed_point_is_the_buffers_a():
     k = A * 2.0**32
     np.testing.assert_array_equal(k, np.round(k))
     np.testing.assert_allclose(A, ref, rtol=2e-3)
+
+
+# --------------------------------------------------------------------------
+# 3. TF points that round to the same float32 value
+
+_CLOSE = "0 1 0 0 0.1; 1 1 0 0 0.1; 1.00000001 0 1 0 0.6; 2 0 1 0 0.6"
+
+
+def _slab_scene(tf_points):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_review36 import _profile, _scene
+
+    return _scene(_profile(np.full(8, 1.0)), {"tf": "linear", "tf_points": tf_points})
+
+
+def _root(exc):
+    while exc.__cause__ is not None or exc.__context__ is not None:
+        exc = exc.__cause__ or exc.__context__
+    return exc
+
+
+def test_tf_points_that_round_together_in_float32_are_refused(tmp_path):
+    """``tf_points`` "0 ...; 1 (red, 0.1); 1.00000001 (green, 0.6); 2 ...", data 1 everywhere.
+
+    User's steps: ``mi.load_dict`` with that ``tf_points``; ``mi.render``. Before: accepted, and the
+    kernel (float32 positions: both points at 1) took the green segment at v = 1 while the float64 twin
+    took the red one: pixel (0.0006, 0.9998, 0.0003) against the twin's (0.957, 0.301, 0.215). After: an
+    OptionError naming 'tf_points', points 2 and 3, their values and the float32 value, as the
+    strictly-increasing rule refuses equal values (a TF has no jumps). Also through ``set_options``,
+    a TF file's ``points`` (or a ``color_opacity`` curve) and an assignment to
+    ``integrator.tf_points_value``. (A ``LinearTF`` built in code keeps such a tie as the kernel's jump:
+    ``tests/optics/test_transfer_search.py`` checks the kernel on it.)
+    """
+    from rcq.errors import OptionError
+    from rcq.optics.transfer import LinearTF, load
+
+    with pytest.raises(Exception) as info:
+        mi.load_dict(_slab_scene(_CLOSE))
+    err = _root(info.value)  # (Mitsuba's parser passes the plugin's message on in a RuntimeError)
+    for part in ("'tf_points'", "control points 2 and 3", "1.00000001", "same float32 value 1.0"):
+        assert part in str(err)
+    import json
+
+    f = tmp_path / "close.json"
+    f.write_text(json.dumps({"type": "linear", "points": [[0, 1, 0, 0, 0.1], [1, 1, 0, 0, 0.1],
+                                                          [1.00000001, 0, 1, 0, 0.6]]}))
+    with pytest.raises(OptionError, match="'points'.*1.00000001"):
+        load(str(f))
+    f.write_text(json.dumps({"type": "color_opacity", "color": [[0, 1, 0, 0], [1, 0, 1, 0]],
+                             "opacity": [[0, 0.1], [1, 0.1], [1.00000001, 0.6]]}))
+    with pytest.raises(OptionError, match="'opacity'.*1.00000001"):
+        load(str(f))
+    scene = mi.load_dict(_slab_scene("0 1 0 0 0.1; 1 1 0 0 0.1; 1.5 0 1 0 0.6; 2 0 1 0 0.6"))
+    with pytest.raises(OptionError, match="control points 2 and 3 of 'tf_points'"):
+        scene.integrator().set_options(tf_points=_CLOSE)
+    params = mi.traverse(scene)
+    params["integrator.tf_points_value"] = np.array([0.0, 1.0, 1.00000001, 2.0])
+    with pytest.raises(Exception) as info:
+        params.update()
+    assert "'integrator.tf_points_value'" in str(info.value)
+    # one float32 step apart: accepted
+    LinearTF([[0, 1, 0, 0, 0.1], [1, 1, 0, 0, 0.1], [float(np.nextafter(np.float32(1), np.float32(2))), 0, 1, 0, 0.6]])

@@ -122,6 +122,29 @@ def _check_float32_segments(pts: np.ndarray) -> None:
                               "TF's values)")
 
 
+def check_float32_distinct(values, name: str) -> None:
+    """OptionError naming ``name`` and the two points where increasing float64 ``values`` round to the
+    same float32 value: the kernel compares samples with the float32 positions, so it would jump from the
+    first point's segment to the second's there (a value equal to the first point takes the second's
+    colour), while the float64 twin takes the segment between them (measured at v = 1 of points 1 and
+    1.00000001: (0.0006, 0.9998, 0.0003) against the twin's (0.957, 0.301, 0.215)). Refused where a user
+    writes the values (``tf_points``, a TF file, ``integrator.tf_points_value``), as equal values are: a
+    :class:`LinearTF` built in code keeps such a tie as the kernel's jump (``lookup_arrays`` guards its
+    zero span)."""
+    x = np.asarray(values, dtype=np.float64)
+    with np.errstate(over="ignore"):
+        f = x.astype(np.float32)
+    same = np.flatnonzero((np.diff(f) <= 0) & (np.diff(x) > 0))  # (equal or decreasing: the caller's check)
+    if same.size:
+        k = int(same[0])
+        step = float(np.spacing(np.float32(abs(f[k]))))
+        raise OptionError(
+            f"transfer function: control points {k + 1} and {k + 2} of {name} (values {float(x[k])!r} and "
+            f"{float(x[k + 1])!r}) round to the same float32 value {float(f[k])!r}, which is what the kernel "
+            f"compares samples with: values must be strictly increasing in float32 (at least {step:.3g} apart "
+            "there); merge the two points or move one")
+
+
 @dataclass(frozen=True)
 class LinearTF:
     """Piecewise-linear transfer function through control points.
@@ -438,6 +461,7 @@ def _curve(name: str, rows, width: int) -> np.ndarray:
     if np.any(np.diff(arr[:, 0]) <= 0):
         raise OptionError(f"transfer function: the values of '{name}' must be strictly increasing "
                           f"(got {arr[:, 0].tolist()})")
+    check_float32_distinct(arr[:, 0], f"'{name}'")
     _check_unit(f"the colours or opacities of '{name}'", arr[:, 1:])
     return arr
 
@@ -586,7 +610,14 @@ def from_json(obj: dict) -> TransferFunction:
             kw = {k: obj[k] for k in ("alpha", "color", "colormap") if k in obj}
             return window_level_tf(obj["window"], obj["level"], **kw)
         if kind == "linear":
-            return LinearTF(obj["points"])
+            pts = obj["points"]
+            try:
+                x = np.asarray(pts, dtype=np.float64)[:, 0] if np.ndim(pts) == 2 else None
+            except (TypeError, ValueError, IndexError):
+                x = None
+            if x is not None:
+                check_float32_distinct(x, "'points'")
+            return LinearTF(pts)
         if kind == "window":
             kw = {k: obj[k] for k in ("color", "alpha", "outside_color") if k in obj}
             return WindowTF(obj["lo"], obj["hi"], **kw)
