@@ -212,3 +212,39 @@ def test_tf_points_that_round_together_in_float32_are_refused(tmp_path):
     assert "'integrator.tf_points_value'" in str(info.value)
     # one float32 step apart: accepted
     LinearTF([[0, 1, 0, 0, 0.1], [1, 1, 0, 0, 0.1], [float(np.nextafter(np.float32(1), np.float32(2))), 0, 1, 0, 0.6]])
+
+
+# --------------------------------------------------------------------------
+# 4. an opacity point at 0 between neighbours at 0 is no longer stuck in a TF fit
+
+
+def test_tf_fit_raises_an_opacity_point_pinned_at_zero_between_zeros():
+    """Data 0.5 everywhere (an 8 x 4 x 4 slab), a 5-point TF whose points at 0.25, 0.5, 0.75 have opacity 0
+    (the ends 0.2, which no sample reaches); the target is rendered with 0.3 at 0.5.
+
+    User's steps: ``rcq.analysis.fit.fit_tf(scene, [target], parts=("alpha",), start=None)`` (``rcq fit
+    --fit alpha --start scene``). Before: every sample's opacity is exactly 0, where raycast's gradient is
+    the clamped side's (0, so that gradients skip empty blocks exactly): the three points got gradient 0
+    and stayed 0 for ever, the loss constant (the image the background's). After: the fit keeps
+    opacities in [1e-6, 1] after each step (the start's zeros lifted by the first), the derivative
+    from above: after 10 iterations the
+    middle point is 0.144 and the loss falls from 0.104 to 0.0085.
+    """
+    import sys
+    from pathlib import Path
+
+    from rcq.analysis.fit import ALPHA_FLOOR, fit_tf
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_review36 import _profile, _scene
+
+    def scene(a_mid):
+        pts = f"0 1 1 1 0.2; 0.25 1 1 1 0; 0.5 1 1 1 {a_mid}; 0.75 1 1 1 0; 1 1 1 1 0.2"
+        return mi.load_dict(_scene(_profile(np.full(8, 0.5)), {"tf": "linear", "tf_points": pts}, res=4))
+
+    target = np.array(mi.render(scene(0.3), spp=1))[..., :3]
+    s = scene(0)
+    res, pts = fit_tf(s, [target], parts=("alpha",), iterations=10, lr=0.02, start=None)
+    assert pts[2, 4] > 0.1
+    assert res.loss[-1] < 0.3 * res.loss[0]
+    assert pts[:, 4].min() >= np.float32(ALPHA_FLOOR)

@@ -46,6 +46,14 @@ from rcq.io.images import colour, is_xyz_film
 #: What ``rcq fit --fit`` accepts, and the traversed key (suffix) each names.
 TF_PARTS = {"color": "tf_points_color", "alpha": "tf_points_alpha"}
 
+#: the smallest opacity a TF fit leaves a control point after every step (the first iteration renders the start as
+#: it is, a start's zeros lifted by its step's clamp): raycast's gradient at
+#: opacity 0 is the clamped side's, 0 (so that gradients skip empty blocks exactly: rcq.march.skip, "Gradients"),
+#: and a point pinned at 0 between neighbours at 0 got no gradient that would raise it again, whatever the
+#: target (its whole hat renders opacity 0). 1e-6 per voxel length leaves 1e-3 of opacity over 1000 voxels
+#: (a quarter of an 8-bit LSB) and keeps the derivative from above
+ALPHA_FLOOR = 1e-6
+
 #: the luminance of linear sRGB (Rec. 709) primaries, as Mitsuba's ``mi.luminance`` weighs R, G, B
 LUMINANCE = (0.212671, 0.715160, 0.072169)
 
@@ -607,7 +615,8 @@ def fit_tf(scene, targets, *, sensors=None, parts=("color", "alpha"), iterations
     from the scene's TF. ``truth``: the true (K, 5) points, to record
     :func:`tf_error` (against ``data``'s histogram too, when given) every
     ``flip_every`` iterations. Returns the result and the fitted (K, 5)
-    points (values kept, colours and opacities in [0, 1]).
+    points (values kept, colours in [0, 1], opacities in [:data:`ALPHA_FLOOR`, 1]: a point at 0 between
+    neighbours at 0 would get no gradient).
     """
     keys = tf_keys(scene, parts)
     if start is not None:
@@ -622,10 +631,10 @@ def fit_tf(scene, targets, *, sensors=None, parts=("color", "alpha"), iterations
     if truth is not None:
         def evaluate(_params):
             return tf_error(scene.integrator().options.tf.points, truth, data)["color"]
+    bounds = {k: (ALPHA_FLOOR if k.endswith(TF_PARTS["alpha"]) else 0.0, 1.0) for k in keys}
     try:
         res = fit_parameters(scene, targets, keys, sensors=sensors, iterations=iterations, lr=lr, spp=spp,
-                             bounds={k: (0.0, 1.0) for k in keys}, flip_every=flip_every, evaluate=evaluate,
-                             progress=progress)
+                             bounds=bounds, flip_every=flip_every, evaluate=evaluate, progress=progress)
     except Interrupted as err:  # Ctrl-C: the TF fitted so far goes with the result
         err.points = np.array(scene.integrator().options.tf.points)
         raise
