@@ -19,7 +19,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.errors import OptionError
+from rcq.errors import OptionError, RcqError
 from rcq.options import RaycastOptions, plugin_table
 from rcq.renderer import VolumeRenderer, refuse_spectral
 
@@ -58,6 +58,24 @@ them); a grid update rebuilds rcq's copy of it. Lower level:
 own (rcq.renderer.VolumeRenderer.backward).
 
 """
+
+
+def _refuse_frozen(what: str) -> None:
+    """RcqError where ``what`` (a render, a derivative) is called while ``dr.freeze`` records a function.
+
+    A render reads the scene on the host before it builds its march (the grid's tensor and placement
+    (``rcq.volume.grid.find_grids``), its empty blocks, the lights, the environment's brightest radiance)
+    and shapes the kernel by what it finds: a recording cannot read evaluated values (Dr.Jit's "reading
+    from evaluated variables while recording a frozen function is not supported", from the grid check),
+    and a replay would not redo those reads, so a changed volume would be drawn with the old one's blocks
+    skipped and its old checks."""
+    if dr.flag(dr.JitFlag.FreezingScope):
+        raise RcqError(
+            f"raycast: {what} inside a function frozen by dr.freeze is not supported: each render reads the "
+            "scene on the host (the grid's data and placement, its empty blocks, the lights) and builds its "
+            "kernel from them, which a frozen function can neither read while it records nor redo when it "
+            "replays; call mi.render outside dr.freeze (an unchanged scene's kernels are cached: a render "
+            "compiles nothing the second time)")
 
 
 def _one_thread_at_a_time(method):
@@ -213,6 +231,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         """Forward mode: the image's derivative along the gradients set on the parameters
         (``dr.set_grad``), by forward-mode AD through the march (a symbolic loop)."""
+        _refuse_frozen("a forward-mode derivative (render_forward)")
         self._refuse_underived(scene, params)
         with dr.suspend_grad():
             film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
@@ -232,6 +251,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         """Reverse mode: ``grad_in`` (the image's adjoint) into the parameters' gradients, by the
         adjoint replay of :mod:`rcq.march.adjoint` (memory independent of the steps)."""
+        _refuse_frozen("a reverse-mode derivative (render_backward)")
         self._refuse_underived(scene, params)
         with dr.suspend_grad():
             film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
@@ -259,6 +279,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         """Mitsuba's render, the rendered sensor noted first (``sample`` sees rays only): order='pre' shades
         for its direction and an ``rgba`` film's alpha is drawn for its film, also for a camera given to
         ``mi.render(scene, sensor=cam)`` from outside the scene."""
+        _refuse_frozen("mi.render")
         if getattr(self._rendering, "depth", 0):
             # nanobind dispatches the C++ render (called below) back to this override once: Mitsuba's binding
             # runs twice nested, each installing its Ctrl-C handler (ScopedSignalHandler)

@@ -248,3 +248,55 @@ def test_tf_fit_raises_an_opacity_point_pinned_at_zero_between_zeros():
     assert pts[2, 4] > 0.1
     assert res.loss[-1] < 0.3 * res.loss[0]
     assert pts[:, 4].min() >= np.float32(ALPHA_FLOOR)
+
+
+# --------------------------------------------------------------------------
+# 5. dr.freeze of a render: a clear refusal
+
+
+def _chain(exc):
+    out = []
+    while exc is not None:
+        out.append(exc)
+        exc = exc.__cause__ or exc.__context__
+    return out
+
+
+def test_a_frozen_render_is_refused_clearly():
+    """``dr.freeze`` around ``mi.render`` of a raycast scene (a 16^3 blob, 16^2).
+
+    User's steps: ``f = dr.freeze(lambda scene, seed: mi.render(scene, spp=1, seed=seed))``; ``f(scene, 0)``.
+    Before: Dr.Jit's "jit_var_read(): reading from evaluated variables while recording a frozen function
+    is not supported! ... setting JitFlag::SymbolicLoops to true might solve the issue" from the grid's
+    host-side check (``dr.any`` in rcq.volume.grid), which it would not: every render reads the scene
+    on the host. After: an RcqError in the chain saying that a render inside ``dr.freeze`` is not
+    supported, why, and to call ``mi.render`` outside it; the same for ``dr.freeze`` of a gradient step
+    (``render_backward``), and the scene still renders unfrozen afterwards.
+    """
+    from rcq.errors import RcqError
+
+    scene = mi.load_dict(_shaded(0, res=16))
+
+    @dr.freeze
+    def frozen(scene, seed):
+        return mi.render(scene, spp=1, seed=seed)
+
+    with pytest.raises(RuntimeError) as info:
+        frozen(scene, 0)
+    ours = [e for e in _chain(info.value) if isinstance(e, RcqError)]
+    assert ours and "dr.freeze is not supported" in str(ours[0]) and "outside dr.freeze" in str(ours[0])
+    assert not any("reading from evaluated variables" in str(e) for e in _chain(info.value))
+
+    integrator = scene.integrator()
+    params = mi.traverse(scene)
+
+    @dr.freeze
+    def step(scene):
+        integrator.render_backward(scene, params, mi.TensorXf(dr.ones(mi.Float, 16 * 16 * 3), (16, 16, 3)))
+        return mi.Float(0.0)
+
+    with pytest.raises(RuntimeError) as info:
+        step(scene)
+    assert any(isinstance(e, RcqError) and "render_backward" in str(e) for e in _chain(info.value))
+    img = np.array(mi.render(scene, spp=1))
+    assert np.all(np.isfinite(img)) and img.max() > 0
