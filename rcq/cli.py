@@ -533,7 +533,8 @@ def cmd_fit(args) -> int:
         out = run_fit(path, args.targets, args.output, poses=args.poses,
                       defines=_defines(args.define), raycast_options=opts,
                       parts=[p.strip() for p in args.fit.split(",")], iterations=args.iterations, lr=args.lr,
-                      spp=args.spp, entries=args.entries, start=start, progress=step)
+                      spp=args.spp, entries=args.entries, start=start, progress=step,
+                      alpha_floor=args.alpha_floor)
     res = out["result"]
     names = ", ".join(k.rsplit(".", 1)[-1] for k in res.keys)
     print(f"fitted {names} in {args.iterations} iterations ({res.seconds_per_iteration():.3f} s each): "
@@ -731,6 +732,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="resample the TF to N evenly spaced control points first (default: keep the scene's)")
     f.add_argument("--start", default="flat",
                    help="flat (grey 0.5, opacity 0.05), scene (the scene's TF), or 'COLOR,OPACITY' (default flat)")
+    f.add_argument("--alpha-floor", type=float, default=None, metavar="A",
+                   help="the smallest opacity a point keeps after each step (default 1e-6: a point at 0 between "
+                        "points at 0 gets no gradient; 0 keeps empty space skipped, about twice as fast)")
     f.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene defaults")
     f.add_argument("--raycast", action="append", metavar="OPTION=VALUE", help="raycast options, e.g. shading=none")
     _common(f)

@@ -234,6 +234,7 @@ def test_tf_fit_raises_an_opacity_point_pinned_at_zero_between_zeros():
     from pathlib import Path
 
     from rcq.analysis.fit import ALPHA_FLOOR, fit_tf
+    from rcq.errors import OptionError
 
     sys.path.insert(0, str(Path(__file__).parent))
     from test_review36 import _profile, _scene
@@ -248,6 +249,13 @@ def test_tf_fit_raises_an_opacity_point_pinned_at_zero_between_zeros():
     assert pts[2, 4] > 0.1
     assert res.loss[-1] < 0.3 * res.loss[0]
     assert pts[:, 4].min() >= np.float32(ALPHA_FLOOR)
+    # alpha_floor=0 (``rcq fit --alpha-floor 0``: empty blocks still skipped, about twice as fast) keeps
+    # the old clamp, and with it the stuck point: the trade-off the option's help states
+    res0, pts0 = fit_tf(scene(0), [target], parts=("alpha",), iterations=3, lr=0.02, start=None, alpha_floor=0)
+    assert np.all(pts0[1:4, 4] == 0) and res0.loss[-1] == res0.loss[0]
+    for bad in (-1e-3, 1.0, float("nan")):  # a floor outside [0, 1): named, before any render
+        with pytest.raises(OptionError, match="alpha_floor"):
+            fit_tf(scene(0), [target], parts=("alpha",), iterations=1, start=None, alpha_floor=bad)
 
 
 # --------------------------------------------------------------------------

@@ -51,8 +51,19 @@ TF_PARTS = {"color": "tf_points_color", "alpha": "tf_points_alpha"}
 #: opacity 0 is the clamped side's, 0 (so that gradients skip empty blocks exactly: rcq.march.skip, "Gradients"),
 #: and a point pinned at 0 between neighbours at 0 got no gradient that would raise it again, whatever the
 #: target (its whole hat renders opacity 0). 1e-6 per voxel length leaves 1e-3 of opacity over 1000 voxels
-#: (a quarter of an 8-bit LSB) and keeps the derivative from above
+#: (a quarter of an 8-bit LSB) and keeps the derivative from above. Its cost: no block of the TF is empty, so
+#: nothing is skipped (MNI at 128^2 from the scene's TF, 8 iterations, alternated twice: 0.65-1.01 s per
+#: iteration against 0.27-0.52 s with a floor of 0); ``alpha_floor=0`` (``rcq fit --alpha-floor 0``) keeps the
+#: skipping, at the risk of such a point
 ALPHA_FLOOR = 1e-6
+
+def _alpha_floor(value) -> float:
+    """``alpha_floor`` checked: :data:`ALPHA_FLOOR` for None, else a number in [0, 1)."""
+    value = ALPHA_FLOOR if value is None else float(value)
+    if not 0.0 <= value < 1.0:  # NaN fails both
+        raise OptionError(f"fit: alpha_floor (--alpha-floor) must be in [0, 1), got {value!r}")
+    return value
+
 
 #: the luminance of linear sRGB (Rec. 709) primaries, as Mitsuba's ``mi.luminance`` weighs R, G, B
 LUMINANCE = (0.212671, 0.715160, 0.072169)
@@ -608,16 +619,18 @@ def set_flat_tf(scene, color: float = 0.5, alpha: float = 0.05, parts=("color", 
 
 def fit_tf(scene, targets, *, sensors=None, parts=("color", "alpha"), iterations: int = 100, lr: float = 0.02,
            spp: int = 1, start: tuple | None = (0.5, 0.05), flip_every: int = 0, truth=None, data=None,
-           progress=None) -> tuple[FitResult, np.ndarray]:
+           progress=None, alpha_floor: float | None = None) -> tuple[FitResult, np.ndarray]:
     """Fit the scene's linear TF (colours and/or opacities of its control points) to ``targets``.
 
     ``start``: (colour, opacity) of the flat start, or ``None`` to start
     from the scene's TF. ``truth``: the true (K, 5) points, to record
     :func:`tf_error` (against ``data``'s histogram too, when given) every
     ``flip_every`` iterations. Returns the result and the fitted (K, 5)
-    points (values kept, colours in [0, 1], opacities in [:data:`ALPHA_FLOOR`, 1]: a point at 0 between
-    neighbours at 0 would get no gradient).
+    points (values kept, colours in [0, 1], opacities in [``alpha_floor``, 1], by default
+    :data:`ALPHA_FLOOR`: a point at 0 between neighbours at 0 would get no gradient; 0 keeps empty blocks
+    skipped, about twice as fast).
     """
+    alpha_floor = _alpha_floor(alpha_floor)
     keys = tf_keys(scene, parts)
     if start is not None:
         set_flat_tf(scene, *start, parts=parts)
@@ -631,7 +644,7 @@ def fit_tf(scene, targets, *, sensors=None, parts=("color", "alpha"), iterations
     if truth is not None:
         def evaluate(_params):
             return tf_error(scene.integrator().options.tf.points, truth, data)["color"]
-    bounds = {k: (ALPHA_FLOOR if k.endswith(TF_PARTS["alpha"]) else 0.0, 1.0) for k in keys}
+    bounds = {k: (alpha_floor if k.endswith(TF_PARTS["alpha"]) else 0.0, 1.0) for k in keys}
     try:
         res = fit_parameters(scene, targets, keys, sensors=sensors, iterations=iterations, lr=lr, spp=spp,
                              bounds=bounds, flip_every=flip_every, evaluate=evaluate, progress=progress)
@@ -759,7 +772,8 @@ def _remove_earlier_views(output: str, views: int, keep) -> None:
 
 def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = None, defines: dict | None = None,
             raycast_options: dict | None = None, parts=("color", "alpha"), iterations: int = 100,
-            lr: float = 0.02, spp: int = 1, entries: int | None = None, start="flat", progress=None) -> dict:
+            lr: float = 0.02, spp: int = 1, entries: int | None = None, start="flat", progress=None,
+            alpha_floor: float | None = None) -> dict:
     """``rcq fit``: fit the TF of the scene at ``scene_path`` to the target images; write the results to ``output``.
 
     Args:
@@ -777,6 +791,7 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
     tf.json``), ``tf.png`` (start and fitted), ``loss.png``, ``before_N.png``,
     ``after_N.png``, ``target_N.png`` and ``fit.json``.
     """
+    _alpha_floor(alpha_floor)  # refused before the scene is loaded
 
     from rcq.io import images as io
     from rcq.io.scene import load_scene_with
@@ -815,7 +830,8 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
         start = None
     try:
         res, fitted = fit_tf(scene, targets, sensors=sensors, parts=parts, iterations=iterations, lr=lr, spp=spp,
-                             start=start, flip_every=max(1, iterations // 10), progress=progress)
+                             start=start, flip_every=max(1, iterations // 10), progress=progress,
+                             alpha_floor=alpha_floor)
         stopped = None
     except Interrupted as err:  # Ctrl-C: write what was fitted so far, then say so
         res, fitted, stopped = err.result, err.points, err
