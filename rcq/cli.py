@@ -350,6 +350,8 @@ def cmd_render(args) -> int:
     seconds = time.perf_counter() - t0
     h, w = img.shape[:2]
     if ext != ".exr":
+        if io.is_xyz_film(scene.sensors()[0].film()):  # CIE X, Y, Z: the picture in sRGB, as the EXR's PNG
+            img = io.xyz_to_rgb(img)
         if args.alpha:
             img = _colour_and_opacity(scene, img)
         io.write_image(out, img, alpha=args.alpha)  # by extension: .png, .jpg
