@@ -17,8 +17,8 @@ def test_render_to_png_of_an_xyz_film_writes_srgb(tmp_path, capsys, alpha):
     """The user's scene has Mitsuba's ``<string name="pixel_format" value="xyz"/>`` film and they render
     straight to a picture: ``rcq render demo_xyz.xml -D res=16 -o out.png`` (or with ``--alpha --raycast
     opacity_aov=true``). Before: the PNG held X, Y, Z as if they were R, G, B (the EXR's PNG beside it was
-    converted): off by up to 20/255 in a channel from the rgb film's PNG of the same render (4.3/255 on
-    average; 19/255 with --alpha). Now converted to sRGB first, as the ``-o out.exr`` path and the sweep do:
+    converted): off by up to 35/255 in a channel from the rgb film's PNG of the same render (2.8/255 on
+    average; 47/255, 1.7 on average, with --alpha). Now converted to sRGB first, as the ``-o out.exr`` path and the sweep do:
     within 1/255 of the rgb film's PNG."""
     from rcq import cli
 
