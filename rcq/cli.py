@@ -305,6 +305,9 @@ def cmd_render(args) -> int:
         raise OptionError(f"-o names a folder ({out!r}); give a file name (.exr, .png, .jpg)")
     io.refuse_file_above(out)  # before rendering, not after it
     if is_scan(args.scene) and not _bundled_name(args.scene):
+        if args.sensor is not None:
+            raise OptionError("-s/--sensor picks a sensor of an XML scene; a scan's render has one camera "
+                              "(--view, --azimuth, --elevation)")
         return _render_scan(args)
     scan_only = [f for f, v in (("--orbit", args.orbit), ("--preset", args.preset != "auto"), ("--view", args.view),
                                 ("--azimuth", args.azimuth is not None), ("--elevation", args.elevation is not None),
@@ -341,28 +344,34 @@ def cmd_render(args) -> int:
             raise OptionError(f"--raycast sets options of the raycast integrator; this scene's integrator is "
                               f"{type(scene.integrator()).__name__}")
         renderer.set_options(**opts)
+    index = args.sensor or 0
+    if index >= len(scene.sensors()):
+        n = len(scene.sensors())
+        raise OptionError(f"-s/--sensor {index}: the scene has {n} sensor{'s' if n != 1 else ''}"
+                          + (f" (0 to {n - 1})" if n > 1 else " (index 0)" if n else ""))
+    sensor = scene.sensors()[index]
     from rcq.scan.check import scene_warnings
 
     for line in scene_warnings(scene):
         _warn(line)
     t0 = time.perf_counter()
-    img = render(scene, spp=args.spp)
+    img = render(scene, spp=args.spp, sensor=index)
     seconds = time.perf_counter() - t0
     h, w = img.shape[:2]
     if ext != ".exr":
-        if io.is_xyz_film(scene.sensors()[0].film()):  # CIE X, Y, Z: the picture in sRGB, as the EXR's PNG
+        if io.is_xyz_film(sensor.film()):  # CIE X, Y, Z: the picture in sRGB, as the EXR's PNG
             img = io.xyz_to_rgb(img)
         if args.alpha:
-            img = _colour_and_opacity(scene, img)
+            img = _colour_and_opacity(sensor, img)
         io.write_image(out, img, alpha=args.alpha)  # by extension: .png, .jpg
         print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}")
         return 0
-    bitmap = scene.sensors()[0].film().bitmap()
+    bitmap = sensor.film().bitmap()
     names = [bitmap.struct_()[i].name for i in range(bitmap.channel_count())]
-    xyz = io.is_xyz_film(scene.sensors()[0].film())  # CIE XYZ, not R, G, B
+    xyz = io.is_xyz_film(sensor.film())  # CIE XYZ, not R, G, B
     png = os.path.splitext(out)[0] + ".png"
     if args.alpha:  # the PNG beside the EXR carries the opacity (refused, before the EXR is written, without it)
-        io.write_image(png, _colour_and_opacity(scene, io.xyz_to_rgb(img) if xyz else img), alpha=True)
+        io.write_image(png, _colour_and_opacity(sensor, io.xyz_to_rgb(img) if xyz else img), alpha=True)
     # three channels are R, G, B only when the film names them so (a luminance_alpha film with the opacity
     # AOV gives Y, A, opacity: written by their names, not as R, G, B)
     if img.shape[2] in (1, 3, 4) and not xyz and (img.shape[2] != 3 or names == ["R", "G", "B"]):
@@ -377,7 +386,7 @@ def cmd_render(args) -> int:
     return 0
 
 
-def _colour_and_opacity(scene, img):
+def _colour_and_opacity(sensor, img):
     """The render's colour (Y made grey) and, found by the film's channel name, raycast's opacity AOV: what
     ``--alpha`` writes. An ``rgba`` film's own alpha (Mitsuba's: 1 under a sky, else each sample's draw of
     meeting the volume: noisy) is not the volume's opacity; without the AOV the colour alone goes on, and the
@@ -386,7 +395,7 @@ def _colour_and_opacity(scene, img):
 
     from rcq.io import images as io
 
-    film = scene.sensors()[0].film().bitmap()
+    film = sensor.film().bitmap()
     names = [film.struct_()[i].name for i in range(film.channel_count())]
     colour = io.colour(img)
     colour = numpy.repeat(colour, 3, axis=2) if colour.shape[2] == 1 else colour
@@ -593,6 +602,16 @@ def _positive(text: str) -> int:
     return n
 
 
+def _index(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a sensor index, 0 or more (got {text!r})") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be a sensor index, 0 or more (got {text!r})")
+    return n
+
+
 def _common(p) -> None:
     """Options of every sub-command that renders."""
     p.add_argument("--variant", default=None, help="Mitsuba variant (default: $RCQ_VARIANT, else llvm_ad_rgb)")
@@ -642,6 +661,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE",
                    help="fill the scene's <default name=...>, as Mitsuba's -D does")
     r.add_argument("--spp", type=_positive, default=None, help="samples per pixel (default: the scene's)")
+    r.add_argument("-s", "--sensor", type=_index, default=None, metavar="INDEX",
+                   help="XML scene: index of the sensor to render, in declaration order (default 0), as Mitsuba's -s")
     r.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
                    help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8 (see README)")
     r.add_argument("--alpha", action="store_true",

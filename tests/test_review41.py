@@ -18,8 +18,8 @@ def test_render_to_png_of_an_xyz_film_writes_srgb(tmp_path, capsys, alpha):
     straight to a picture: ``rcq render demo_xyz.xml -D res=16 -o out.png`` (or with ``--alpha --raycast
     opacity_aov=true``). Before: the PNG held X, Y, Z as if they were R, G, B (the EXR's PNG beside it was
     converted): off by up to 35/255 in a channel from the rgb film's PNG of the same render (2.8/255 on
-    average; 47/255, 1.7 on average, with --alpha). Now converted to sRGB first, as the ``-o out.exr`` path and the sweep do:
-    within 1/255 of the rgb film's PNG."""
+    average; 47/255, 1.7 on average, with --alpha). Now converted to sRGB first, as the ``-o out.exr`` path
+    and the sweep do: within 1/255 of the rgb film's PNG."""
     from rcq import cli
 
     extra = ["--alpha", "--raycast", "opacity_aov=true"] if alpha else []
@@ -33,3 +33,77 @@ def test_render_to_png_of_an_xyz_film_writes_srgb(tmp_path, capsys, alpha):
     d = np.abs(pngs["xyz"] - pngs["rgb"])
     assert pngs["rgb"][..., :3].std() > 5  # a picture, not a flat field
     assert d.max() <= 1, (d.max(), d.mean())
+
+
+def _two_sensor_scene(tmp_path) -> str:
+    """A scene as Mitsuba's docs write one: a top-level medium ``<ref>``'d by a cube, its grid written by
+    ``mi.VolumeGrid(...).write()``, two sensors with films of different sizes."""
+    import mitsuba as mi
+
+    import rcq
+
+    rcq.set_variant("llvm_ad_rgb")
+    z, y, x = np.mgrid[0:16, 0:16, 0:16] / 15.0
+    g = np.exp(-((x - 0.5) ** 2 + (y - 0.45) ** 2 + (z - 0.55) ** 2) / 0.08).astype(np.float32)
+    mi.VolumeGrid(g[..., None]).write(str(tmp_path / "smoke.vol"))
+    cams = "".join(f"""
+    <sensor type="perspective">
+        <float name="fov" value="45"/>
+        <transform name="to_world"><lookat origin="{o}" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="2"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="{w}"/><integer name="height" value="{h}"/>
+            <rfilter type="box"/></film>
+    </sensor>""" for o, w, h in (("1.5, 1.2, 3.5", 20, 16), ("-3.5, 0.5, 1", 12, 10)))
+    (tmp_path / "two.xml").write_text(f"""<scene version="3.0.0">
+    <integrator type="raycast"/>
+    <medium type="heterogeneous" id="smoke">
+        <volume name="sigma_t" type="gridvolume">
+            <string name="filename" value="smoke.vol"/>
+            <boolean name="accel" value="false"/>
+            <transform name="to_world"><translate value="-0.5, -0.5, -0.5"/></transform>
+        </volume>
+        <float name="albedo" value="0"/>
+        <float name="scale" value="4"/>
+    </medium>{cams}
+    <emitter type="constant"><rgb name="radiance" value="0.8, 0.9, 1.0"/></emitter>
+    <shape type="cube">
+        <transform name="to_world"><scale value="0.5"/></transform>
+        <bsdf type="null"/>
+        <ref name="interior" id="smoke"/>
+    </shape>
+</scene>
+""", encoding="utf-8")
+    return str(tmp_path / "two.xml")
+
+
+def test_render_picks_a_sensor_with_s_as_mitsuba_does(tmp_path, capsys):
+    """The user's scene has two sensors (Mitsuba's ``mitsuba -s 1 scene.xml`` renders the second). Before:
+    ``rcq render two.xml -s 1 -o cam1.exr`` was refused (``unrecognized arguments: -s 1``) and the CLI could
+    render only sensor 0. Now ``-s/--sensor INDEX`` renders that sensor: its film's 12x10 pixels, the image
+    ``mi.render(scene, sensor=1)`` gives (to float32 rounding); an index past the last sensor is refused naming
+    the range, a negative one by argparse, and a scan's render (one camera) refuses the flag."""
+    import mitsuba as mi
+    import OpenEXR
+
+    from rcq import cli
+
+    path = _two_sensor_scene(tmp_path)
+    out = tmp_path / "cam1.exr"
+    assert cli.main(["render", path, "-s", "1", "-o", str(out), "-q"]) == 0, capsys.readouterr()
+    with OpenEXR.File(str(out)) as f:
+        got = np.asarray(f.channels()["RGB"].pixels, np.float32)
+    assert got.shape == (10, 12, 3)
+    want = np.array(mi.render(mi.load_file(path), sensor=1, seed=0), np.float32)
+    assert np.allclose(got, want, atol=1e-6), np.abs(got - want).max()
+    assert 0.05 < want.min() < want.max() - 0.1  # the volume is in view
+    assert cli.main(["render", path, "-o", str(tmp_path / "cam0.png"), "-q"]) == 0
+    assert _png(tmp_path / "cam0.png").shape[:2] == (16, 20)  # the default: sensor 0, as before
+    capsys.readouterr()
+    assert cli.main(["render", path, "-s", "2", "-o", str(tmp_path / "x.exr")]) == 2
+    assert "-s/--sensor 2: the scene has 2 sensors (0 to 1)" in capsys.readouterr().err
+    assert cli.main(["render", path, "-s", "-1", "-o", str(tmp_path / "x.exr")]) == 2
+    assert "argument -s/--sensor: must be a sensor index, 0 or more (got '-1')" in capsys.readouterr().err
+    assert not (tmp_path / "x.exr").exists()
+    np.save(tmp_path / "scan.npy", np.ones((4, 4, 4), np.float32))
+    assert cli.main(["render", str(tmp_path / "scan.npy"), "-s", "1", "-o", str(tmp_path / "x.png")]) == 2
+    assert "-s/--sensor picks a sensor of an XML scene" in capsys.readouterr().err
