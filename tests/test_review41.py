@@ -107,3 +107,39 @@ def test_render_picks_a_sensor_with_s_as_mitsuba_does(tmp_path, capsys):
     np.save(tmp_path / "scan.npy", np.ones((4, 4, 4), np.float32))
     assert cli.main(["render", str(tmp_path / "scan.npy"), "-s", "1", "-o", str(tmp_path / "x.png")]) == 2
     assert "-s/--sensor picks a sensor of an XML scene" in capsys.readouterr().err
+
+
+def test_an_area_emitter_on_the_mediums_shape_is_refused():
+    """The user gives the medium's bounding cube an area emitter as well as its ``null`` BSDF (a glowing box
+    of smoke, written as Mitsuba's docs attach ``{'type': 'area'}`` to a shape). Before: raycast dropped the
+    light silently, no warning: at 24^2 an image of mean 0.0 (no environment) where volpath's is 0.308
+    (the entry face's radiance 0.5 over the box's pixels). Now refused, naming the shape and the emitter, as
+    a medium shape's non-null BSDF is; the same scene without the emitter renders."""
+    import mitsuba as mi
+
+    import rcq
+    from rcq.errors import SceneError
+
+    rcq.set_variant("llvm_ad_rgb")
+    T = mi.ScalarTransform4f
+    g = np.linspace(0.1, 1.0, 8**3, dtype=np.float32).reshape(8, 8, 8, 1)
+    cube = {"type": "cube", "bsdf": {"type": "null"},
+            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 0.5}},
+            "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": 3.0,
+                         "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(g), "accel": False,
+                                     "to_world": T().translate(-1).scale(2)}}}
+    scene = {"type": "scene", "integrator": {"type": "raycast"}, "glow": cube,
+             "sensor": {"type": "perspective", "to_world": T().look_at(origin=[1, 1.5, 4], target=[0, 0, 0],
+                                                                      up=[0, 1, 0]),
+                        "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}}}
+    with pytest.raises(Exception) as exc:
+        mi.render(mi.load_dict(scene), spp=1)
+    err = exc.value
+    while err.__cause__ is not None:
+        err = err.__cause__
+    assert isinstance(err, SceneError)
+    assert "the medium's shape 'glow' is an emitter (AreaLight)" in str(err)
+    assert "remove the <emitter>" in str(err)
+    del cube["emitter"]
+    img = np.array(mi.render(mi.load_dict(scene), spp=1))
+    assert img.shape == (8, 8, 3) and np.all(img == 0)  # no light in the scene: black, as volpath's

@@ -253,7 +253,7 @@ def _check_null_bsdfs(shapes) -> None:
     """Every medium's shape has a ``null`` BSDF: volpath renders any other BSDF as a surface there (a
     ``dielectric`` refracts and reflects, a ``diffuse`` one, Mitsuba's default for a shape without
     ``<bsdf>``, is opaque), which raycast does not model; rendering the bare medium instead would be
-    another image, silently."""
+    another image, silently. Nor does it carry an area emitter (volpath draws that surface's light)."""
     sides = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
     for shape in shapes:
         bsdf = shape.bsdf()
@@ -263,6 +263,16 @@ def _check_null_bsdfs(shapes) -> None:
             f"the medium's shape {shape.id() or shape.class_name()!r} has a {bsdf.class_name()} BSDF (a shape "
             "without <bsdf> gets Mitsuba's default 'diffuse'): volpath renders it as a surface, which raycast "
             "does not model; give the shape <bsdf type=\"null\"/> (a medium's boundary with no surface)")
+    for shape in shapes:
+        # an area emitter on the medium's boundary: volpath draws its light where the camera rays (and the
+        # medium's shadow rays) meet the shape; raycast draws media only, so the light was dropped, silently
+        emitter = shape.emitter()
+        if emitter is not None:
+            raise SceneError(
+                f"the medium's shape {shape.id() or shape.class_name()!r} is an emitter ({emitter.class_name()}): "
+                "volpath draws its surface's light (and lights the medium with it), which raycast does not model; "
+                "remove the <emitter> from the medium's shape (raycast draws the medium alone; a separate shape "
+                "carrying the light is not drawn either)")
 
 
 #: directions the orientation probe of :func:`_check_outward` comes from: the 6 axes and the 8 diagonals
