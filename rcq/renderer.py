@@ -550,6 +550,14 @@ class VolumeRenderer:
 
     def _warn_about(self, scene, g: Grid) -> None:
         if not self.options.physical:
+            if g.scale != 1.0:  # Mitsuba's scale multiplies the extinction; a TF reads the grid's own values
+                warnings.warn(
+                    f"the medium's scale ({g.scale:g}) of {g.shape_id or 'the volume'!r} has no effect with a "
+                    "transfer function: the TF classifies the grid's own values (scale multiplies the "
+                    "extinction in physical mode, tf='none', only); to map scaled values, scale the TF's "
+                    "points or the grid's data",
+                    stacklevel=3,
+                )
             return
         if float(g.data.min()) < 0.0:
             warnings.warn(

@@ -143,3 +143,43 @@ def test_an_area_emitter_on_the_mediums_shape_is_refused():
     del cube["emitter"]
     img = np.array(mi.render(mi.load_dict(scene), spp=1))
     assert img.shape == (8, 8, 3) and np.all(img == 0)  # no light in the scene: black, as volpath's
+
+
+def test_a_mediums_scale_with_a_transfer_function_is_said_to_have_no_effect():
+    """The user writes the medium as Mitsuba's volume tutorial does, ``'scale': 4.0`` on the heterogeneous
+    medium, and gives raycast a TF (``tf='window'``, lo 0.5, hi 2). Before: the scale was ignored silently:
+    the image was that of scale 1 bit for bit (mean 0.0573 at 24^2), where multiplying the grid's data by 4
+    gives 0.2246, and nothing said so. Now a warning says the scale has no effect with a TF (which classifies
+    the grid's own values) and what to change; scale 1, and physical mode's scale, warn of nothing."""
+    import warnings
+
+    import mitsuba as mi
+
+    import rcq
+
+    rcq.set_variant("llvm_ad_rgb")
+    T = mi.ScalarTransform4f
+    g = np.linspace(0.0, 1.0, 8**3, dtype=np.float32).reshape(8, 8, 8, 1)
+
+    def scene(scale, **integrator):
+        return mi.load_dict({
+            "type": "scene", "integrator": {"type": "raycast", **integrator},
+            "sensor": {"type": "perspective", "to_world": T().look_at(origin=[1, 1.5, 4], target=[0, 0, 0],
+                                                                     up=[0, 1, 0]),
+                       "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}},
+            "smoke": {"type": "cube", "bsdf": {"type": "null"},
+                      "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": scale,
+                                   "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(g),
+                                               "to_world": T().translate(-1).scale(2)}}}})
+
+    tf = {"tf": "window", "tf_lo": 0.5, "tf_hi": 2.0, "tf_alpha": 0.3}
+    with pytest.warns(UserWarning, match=r"the medium's scale \(4\) of 'smoke' has no effect with a transfer "
+                                         r"function: the TF classifies the grid's own values"):
+        scaled = np.array(mi.render(scene(4.0, **tf), spp=1))
+    for s, opts in ((1.0, tf), (4.0, {})):
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            img = np.array(mi.render(scene(s, **opts), spp=1))
+        assert not [w for w in seen if "no effect with a transfer function" in str(w.message)]
+        if opts:
+            assert np.array_equal(img, scaled) and img.max() > 0.05  # the scale indeed changes nothing
