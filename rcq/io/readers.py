@@ -259,13 +259,15 @@ def _nifti_affine(path: str):
     return affine
 
 
-def _warn_nifti_nonfinite(path: str, read_as: np.ndarray | None = None) -> None:
+def _warn_nifti_nonfinite(path: str, read_as: np.ndarray | None = None, counted: tuple | None = None) -> None:
     """Say how many NaN and Inf voxels a float NIfTI file holds: ITK's NIfTI reader makes them 0 before rcq
     sees them (a statistical map's NaN outside the brain; an Inf is an overflow), silently. Read by nibabel
     in slabs of z, so that the check holds one slab at a time; not at all where ``read_as`` (the voxels as
-    ITK read them) holds no 0, which each NaN or Inf would have become."""
-    import warnings
-
+    ITK read them) holds no 0, which each NaN or Inf would have become; ``counted``: (NaN count, Inf count,
+    first x,y,z) as :func:`_nifti_voxels` counted them while reading, the file not read again."""
+    if counted is not None:
+        _say_nonfinite(path, *counted)
+        return
     if read_as is not None and read_as.dtype.kind == "f" and not np.any(read_as == 0):
         return
     try:
@@ -287,11 +289,105 @@ def _warn_nifti_nonfinite(path: str, read_as: np.ndarray | None = None) -> None:
                 first = (int(at[0]), int(at[1]), int(at[2]) + z0) if len(at) >= 3 else tuple(map(int, at))
     except Exception:  # noqa: BLE001 (ITK read it; nibabel could not: nothing more to say)
         return
+    _say_nonfinite(path, nan, inf, first)
+
+
+def _say_nonfinite(path: str, nan: int, inf: int, first) -> None:
+    import warnings
+
     if nan or inf:
         what = " and ".join(f"{n} {name}" for n, name in ((nan, "NaN"), (inf, "Inf")) if n)
         warnings.warn(f"scan {path!r} holds {what} voxels (first at voxel x,y,z={first}): read as 0, as ITK's "
                       "NIfTI reader makes them (to render them otherwise, replace them first, e.g. "
-                      "numpy.nan_to_num(data, nan=0, posinf=VALUE, neginf=VALUE))", stacklevel=3)
+                      "numpy.nan_to_num(data, nan=0, posinf=VALUE, neginf=VALUE))", stacklevel=4)
+
+
+#: NIfTI-1 datatype codes of scalar voxels (the header's ``datatype``) and their NumPy types
+_NIFTI_TYPES = {2: "u1", 4: "i2", 8: "i4", 16: "f4", 64: "f8", 256: "i1", 512: "u2", 768: "u4", 1024: "i8",
+                1280: "u8"}
+
+
+def _nifti_voxels(path: str, reader) -> tuple[np.ndarray, tuple] | None:
+    """The voxels of a 3D scalar NIfTI-1 file (``.nii``, ``.nii.gz``), (z, y, x), read into their array once,
+    as ITK's reader gives them: its type (``reader``: an ImageFileReader that has read the information), NaN
+    and Inf made 0, then ``scl_slope`` (0 taken as 1) and ``scl_inter`` applied in double precision to the
+    voxels as float32 (float64 for float64 voxels). ITK's reader reads the file into a buffer of its own and
+    copies it into the image's: twice the volume at once. Also (NaN count, Inf count, first such voxel x,y,z)
+    for the warning. None where the file is not such a one (ITK's reading then stands)."""
+    import gzip
+
+    try:
+        with open(path, "rb") as fh:
+            zipped = fh.read(2) == b"\x1f\x8b"  # (ITK's znzlib opens either, whatever the name)
+        with (gzip.open if zipped else open)(path, "rb") as fh:
+            head = fh.read(348)
+    except (OSError, EOFError):
+        return None
+    if len(head) != 348:
+        return None
+    order = "<" if int.from_bytes(head[:4], "little") == 348 else ">"
+    if int.from_bytes(head[:4], "little" if order == "<" else "big") != 348 or head[344:348] != b"n+1\0":
+        return None  # not a single-file NIfTI-1 (a pair, Analyze, NIfTI-2): ITK's
+    dim = np.frombuffer(head, order + "i2", 8, 40)
+    datatype = int(np.frombuffer(head, order + "i2", 1, 70)[0])
+    slope, inter = (float(v) for v in np.frombuffer(head, order + "f4", 2, 112))
+    offset = float(np.frombuffer(head, order + "f4", 1, 108)[0])
+    disk = _NIFTI_TYPES.get(datatype)
+    size = tuple(int(s) for s in reader.GetSize())
+    if disk is None or not (np.isfinite(slope) and np.isfinite(inter)) or not 1 <= dim[0] <= 7 \
+            or reader.GetDimension() != 3 or reader.GetNumberOfComponents() != 1 or offset < 348 \
+            or offset != int(offset) or [int(d) for d in dim[1:dim[0] + 1]] != list(size) + [1] * (dim[0] - 3):
+        return None
+    slope = slope or 1.0  # as ITK (and niftilib): a slope of 0 is 1
+    rescale = slope != 1.0 or inter != 0.0
+    disk = np.dtype(order + disk)
+    out = np.dtype("f8" if rescale and disk.kind == "f" and disk.itemsize == 8 else "f4" if rescale else
+                   disk.newbyteorder("="))
+    import SimpleITK as sitk
+
+    if np.dtype(sitk.GetArrayViewFromImage(sitk.Image([1, 1], reader.GetPixelID())).dtype) != out:
+        return None  # ITK reads it as another type: its reading stands
+    nx, ny, nz = size
+    data = np.empty((nz, ny, nx), out)
+    nan = inf = 0
+    first = None
+    direct = out == disk.newbyteorder("=")  # read straight into the array
+    step = max(1, (1 << 18) // max(1, nx * ny))  # slabs of z, 256 Ki voxels: little beside the array
+    try:
+        with (gzip.open if zipped else open)(path, "rb") as fh:
+            fh.seek(int(offset))
+            for z0 in range(0, nz, step):
+                n = min(step, nz - z0)
+                slab = data[z0:z0 + n] if direct else np.empty((n, ny, nx), disk)
+                view = memoryview(slab.reshape(-1).view(np.uint8))
+                got = 0
+                while got < len(view):
+                    k = fh.readinto(view[got:])
+                    if not k:
+                        return None  # truncated: ITK's message
+                    got += k
+                if direct and not disk.isnative:  # read into the array: its bytes swapped
+                    slab.byteswap(inplace=True)
+                if disk.kind == "f":
+                    bad = ~np.isfinite(slab)
+                    if bad.any():
+                        isnan = np.isnan(slab)
+                        nan, inf = nan + int(isnan.sum()), inf + int(bad.sum() - isnan.sum())
+                        xs = np.flatnonzero(bad.any(axis=(0, 1)))[0]  # the first as nibabel's [x, y, z] order has it
+                        ys = np.flatnonzero(bad[:, :, xs].any(axis=0))[0]
+                        at = (int(xs), int(ys), int(np.flatnonzero(bad[:, ys, xs])[0]) + z0)
+                        first = at if first is None or at < first else first
+                        slab[bad] = 0
+                if rescale:
+                    wide = slab.astype(np.float32).astype(np.float64) if out == np.float32 else slab.astype("f8")
+                    wide *= slope
+                    wide += inter
+                    data[z0:z0 + n] = wide
+                elif not direct:
+                    data[z0:z0 + n] = slab
+    except (OSError, EOFError, ValueError, gzip.BadGzipFile):
+        return None
+    return data, (nan, inf, first)
 
 
 def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
@@ -1343,8 +1439,14 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         shown = sitk.ProcessObject.GetGlobalWarningDisplay()
         if low.endswith(NIFTI_EXTENSIONS):  # ITK's multi-line "WARNING: ... has unexpected scales in sform" on
             sitk.ProcessObject.SetGlobalWarningDisplay(False)  # stderr: rcq places NIfTI by nibabel's affine
+        fast = None
         try:
-            img = sitk.ReadImage(path)
+            if low.endswith((".nii", ".nii.gz")) and volume is None:  # read once, not twice as ITK's reader does
+                reader = sitk.ImageFileReader()
+                reader.SetFileName(path)
+                reader.ReadImageInformation()
+                fast = _nifti_voxels(path, reader)
+            img = sitk.ReadImage(path) if fast is None else None
         except RuntimeError as exc:
             said = str(exc).strip().splitlines()[-1]
             if low.endswith(NIFTI_EXTENSIONS) and ("orthonormal" in said or _is_nifti2(path)):
@@ -1359,8 +1461,13 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             sitk.ProcessObject.SetGlobalWarningDisplay(shown)
         if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
             _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
-        scan = _from_sitk(img, path, next(e for e in SITK_EXTENSIONS + (".vtk",) if low.endswith(e)).lstrip("."),
-                          volume)
+        fmt = next(e for e in SITK_EXTENSIONS + (".vtk",) if low.endswith(e)).lstrip(".")
+        if fast is None:
+            scan = _from_sitk(img, path, fmt, volume)
+        else:
+            scan = Scan(data=fast[0], spacing=np.array(reader.GetSpacing()), source=path, format=fmt,
+                        origin=LPS_TO_RAS @ np.array(reader.GetOrigin(), dtype=np.float64),
+                        direction=LPS_TO_RAS @ np.array(reader.GetDirection(), dtype=np.float64).reshape(3, 3))
         if low.endswith((".nrrd", ".nhdr")):
             scan = _nrrd_in_mm(scan, path)
         if low.endswith(NIFTI_EXTENSIONS):
@@ -1369,7 +1476,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             affine = _nifti_affine(path)
             if affine is not None:
                 scan = _with_affine(scan, affine)
-            _warn_nifti_nonfinite(path, scan.data)
+            _warn_nifti_nonfinite(path, scan.data, None if fast is None else fast[1])
     elif low.endswith(".npy"):
         with open(path, "rb") as fh:
             if fh.read(6) != b"\x93NUMPY":  # else NumPy reads any other bytes as a pickle and says to allow it

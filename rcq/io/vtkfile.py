@@ -115,15 +115,45 @@ class _Source:
         return self._inflate(words, decode(start, sum(words[3:])))
 
 
-def _split(path: str) -> tuple[bytes, memoryview | None]:
-    """(the XML before any appended data, closed; the appended data after its '_', or None)."""
+def _split(path: str) -> tuple[bytes | bytearray, int | None]:
+    """(the XML before any appended data, closed; the file offset of the appended data after its '_', or
+    None). Only the XML is read: the appended voxels are read where an array is (:func:`_appended`)."""
+    tag = re.compile(rb"<AppendedData[^>]*>\s*_")
     with open(path, "rb") as fh:
-        blob = fh.read()
-    m = re.search(rb"<AppendedData[^>]*>\s*_", blob)
+        blob, m = bytearray(), None  # (grown in place: a file of inline data, read whole, is copied once)
+        while m is None:
+            chunk = fh.read(1 << 20)
+            if not chunk:
+                break
+            blob += chunk
+            m = tag.search(blob, max(0, len(blob) - len(chunk) - (1 << 16)))
     if m is None:
         return blob, None
-    return blob[:m.start()] + re.search(rb"<AppendedData[^>]*>", blob[m.start():]).group(0) + \
-        b"</AppendedData></VTKFile>", memoryview(blob)[m.end():]  # a view: the voxels not copied
+    return bytes(blob[:m.start()]) + re.search(rb"<AppendedData[^>]*>", blob[m.start():]).group(0) + \
+        b"</AppendedData></VTKFile>", m.end()
+
+
+def _appended(path: str, start: int, at: int, src: _Source, dt: np.dtype, raw: bool) -> np.ndarray:
+    """The values of the array at ``at`` in the appended data (from byte ``start`` of the file). Raw and
+    uncompressed: read from the file into their array, once (not the file's bytes and then the array)."""
+    if not raw or src.decompress is not None:
+        with open(path, "rb") as fh:
+            fh.seek(start)
+            rest = fh.read()
+        if not raw:
+            return np.frombuffer(src.b64(rest.decode("ascii", "replace"), at), dt)
+        return np.frombuffer(src.raw(memoryview(rest), at), dt)
+    size = src.hdr.itemsize
+    with open(path, "rb") as fh:
+        fh.seek(start + at)
+        word = fh.read(size)
+    if len(word) != size:
+        return np.zeros(0, dt)  # truncated: said by the caller
+    nbytes = int(np.frombuffer(word, src.hdr)[0])
+    if nbytes % dt.itemsize:
+        raise ValueError(f"the array's {nbytes} bytes are not a whole number of {dt.name} values")
+    have = max(0, os.path.getsize(path) - (start + at + size))
+    return np.fromfile(path, dt, count=min(nbytes, have) // dt.itemsize, offset=start + at + size)
 
 
 def read_vti(path: str, array: str | None = None):
@@ -232,11 +262,8 @@ def _read_vti(path: str, piece_of: str | None = None, array: str | None = None):
             if appended is None:
                 raise SceneError(f"scan {path!r}: its array {name!r} is appended, but the file has no "
                                  "<AppendedData>: it is truncated")
-            at = int(array.get("offset", "0"))
-            if root.find("AppendedData").get("encoding", "raw") == "base64":
-                values = np.frombuffer(src.b64(bytes(appended).decode("ascii", "replace"), at), dt)
-            else:
-                values = np.frombuffer(src.raw(appended, at), dt)
+            values = _appended(path, appended, int(array.get("offset", "0")), src, dt,
+                               root.find("AppendedData").get("encoding", "raw") != "base64")
         else:
             raise SceneError(f"scan {path!r}: its array {name!r} has format {fmt!r}, not ascii, binary or appended")
     except (ValueError, zlib.error, EOFError, OSError) as exc:  # bad base64, a damaged block, lzma's LZMAError
@@ -246,8 +273,10 @@ def _read_vti(path: str, piece_of: str | None = None, array: str | None = None):
         raise SceneError(f"scan {path!r}: its array {name!r} holds {values.size} values, its extent "
                          f"{extent.tolist()} {count} {'cells' if cells else 'points'}: the file is truncated")
     data = values.reshape(shape[::-1])  # x fastest: (Z, Y, X)
-    if not (data.flags.writeable and data.flags.aligned and dt.isnative):  # else the inflated buffer, as it is
+    if not (data.flags.writeable and data.flags.aligned):  # else the inflated buffer or the file's, as it is
         data = data.astype(dt.newbyteorder("="))
+    elif not dt.isnative:  # its bytes swapped where they are
+        data = data.byteswap(inplace=True).view(dt.newbyteorder("="))
     if piece_of is not None:
         return {"data": data, "extent": extent, "cells": cells, "name": name, "origin": origin, "spacing": spacing,
                 "direction": direction}
