@@ -151,3 +151,54 @@ def test_a_big_endian_or_truncated_raw_vti_reads_as_before(tmp_path):
     with pytest.raises(SceneError, match="truncated"):
         read_scan(str(tmp_path / "cut.vti"))
 
+
+
+def _enhanced_parts(folder, hu, starts, frames=5):
+    """``hu`` ((frames in all, rows, columns) HU) as Enhanced CT files of ``frames`` frames each, one series
+    (one Series and Study Instance UID, as a scanner exporting one stack in parts writes them), the part k
+    first placed at LPS z = ``starts[k]`` (2 mm between frames)."""
+    import pydicom
+
+    from tests.test_review33 import _enhanced
+
+    folder.mkdir()
+    paths = [_enhanced(folder / f"part{k}.dcm", hu[k * frames:(k + 1) * frames] + 1024,
+                       origin=(-10.0, -20.0, float(z))) for k, z in enumerate(starts)]
+    first = pydicom.dcmread(paths[0])
+    for p in paths[1:]:
+        ds = pydicom.dcmread(p)
+        ds.SeriesInstanceUID, ds.StudyInstanceUID = first.SeriesInstanceUID, first.StudyInstanceUID
+        ds.save_as(p)
+    return paths
+
+
+def test_a_series_of_several_enhanced_multiframe_files_is_read_as_one_volume(tmp_path):
+    r"""A CT exported as one series of two Enhanced CT files (5 frames of 6 x 7 each, the second continuing
+    the first at the frames' 2 mm step), ``rcq render ct/`` (or ``ct/part0.dcm``). Before: ITK's series reader
+    took the two files for the volumes of a 4D series: "is 4D (2 volumes of (7, 6, 5): a time series ...):
+    pick one with --volume K", and ``--volume 1`` then said "is one volume ... leave it out". Now each file
+    is read as its own volume (placed and rescaled by its functional groups) and the parts are put together
+    along the normal: 7 x 6 x 10, the HU of both parts, the first frame's place; naming one file reads that
+    file alone (7 x 6 x 5). Parts that overlap (two stacks at the same place) are refused, naming the files
+    and how far apart they are."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    hu = (np.arange(10 * 6 * 7).reshape(10, 6, 7) * 10 - 1000).astype(np.int16)
+    paths = _enhanced_parts(tmp_path / "ct", hu, [40.0, 30.0])  # the second part first by place
+    paths = paths[::-1]
+    scan = read_scan(str(tmp_path / "ct"))
+    assert scan.shape_xyz == (7, 6, 10)
+    np.testing.assert_array_equal(scan.data, np.concatenate([hu[5:], hu[:5]]))
+    np.testing.assert_allclose(scan.origin, [10, 20, 30])
+    np.testing.assert_allclose(scan.spacing, [0.5, 0.6, 2.0])
+    one = read_scan(paths[1])
+    assert one.shape_xyz == (7, 6, 5)
+    np.testing.assert_array_equal(one.data, hu[:5])
+    with pytest.raises(SceneError, match=r"'volume' \(--volume\) picks one volume"):
+        read_scan(str(tmp_path / "ct"), volume=1)
+    _enhanced_parts(tmp_path / "twice", hu, [30.0, 30.0])
+    with pytest.raises(SceneError, match=r"is 2 enhanced multi-frame files \(part0.dcm \(5 frames\), part1.dcm "
+                                         r"\(5 frames\)\) that are not parts of one volume: .* does not continue "
+                                         r".* \(it starts 10 mm away"):
+        read_scan(str(tmp_path / "twice"))

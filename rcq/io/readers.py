@@ -621,6 +621,70 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
         warnings.warn(f"DICOM folder {folder!r} holds {len(series)} series ({listed}); read the first, with the most "
                       "slices: to read another, give one of its files (rcq render FOLDER/FILE.dcm)", stacklevel=3)
     files = reader.GetGDCMSeriesFileNames(folder, series[0])
+    if len(files) >= 2 and _frame_count(files[0]) > 1:
+        return _read_multiframe_series(folder, files, member, volume)
+    return _read_series_files(folder, files, member, volume)
+
+
+def _frame_count(file: str) -> int:
+    """The Number of Frames (0028,0008) of a DICOM file (1 where it has none or GDCM cannot read it)."""
+    import SimpleITK as sitk
+
+    r = sitk.ImageFileReader()
+    r.SetFileName(file)
+    try:
+        r.ReadImageInformation()
+        return int(r.GetMetaData("0028|0008").strip()) if r.HasMetaDataKey("0028|0008") else 1
+    except (RuntimeError, ValueError):
+        return 1
+
+
+def _read_multiframe_series(folder: str, files, member: str | None, volume: int | None) -> Scan:
+    """A series of several enhanced multi-frame files (a scanner's export of one stack in parts): each read as
+    its own volume (its frames placed and rescaled by its functional groups), then put together along the
+    frames' normal where they are parts of one grid (the same frame size, spacing and orientation, each part
+    continuing the last at the frames' step); else refused naming them. ITK's series reader took the files for
+    the volumes of a 4D series. ``member``: that file alone."""
+    if member is not None:
+        return _read_series_files(folder, [member], None, volume)
+    if volume is not None:
+        raise SceneError(f"DICOM series in {folder!r} is {len(files)} enhanced multi-frame files, one volume: "
+                         "'volume' (--volume) picks one volume of a 4D series (or file); leave it out, or give one "
+                         "of its files to read that file alone")
+    parts = [_read_series_files(folder, [f], None, None) for f in files]
+    normal = parts[0].direction[:, 2]
+    order = sorted(range(len(parts)), key=lambda k: float(np.dot(parts[k].origin, normal)))
+    parts, names = [parts[k] for k in order], [os.path.basename(files[k]) for k in order]
+    first = parts[0]
+    step = first.spacing[2]
+    why = None
+    for prev, part, name in zip(parts, parts[1:], names[1:], strict=False):
+        gap = part.origin - (prev.origin + prev.direction[:, 2] * prev.spacing[2] * prev.shape_xyz[2])
+        if part.data.shape[1:] != first.data.shape[1:] or not np.allclose(part.spacing, first.spacing, rtol=1e-4) \
+                or not np.allclose(part.direction, first.direction, atol=1e-4):
+            why = f"{name!r} differs from {names[0]!r} in its frame size, spacing or orientation"
+        elif np.linalg.norm(gap) > 1e-3 * step + 1e-4:
+            why = (f"{name!r} does not continue {names[parts.index(prev)]!r} at the frames' step of {step:g} mm "
+                   f"(it starts {float(np.linalg.norm(gap)):.4g} mm away from there: overlapping or separate stacks, "
+                   "or parts missing)")
+        if why:
+            listed = ", ".join(f"{n} ({p.shape_xyz[2]} frames)" for n, p in zip(names, parts, strict=True))
+            raise SceneError(f"DICOM series in {folder!r} is {len(parts)} enhanced multi-frame files ({listed}) that "
+                             f"are not parts of one volume: {why}; rcq renders one 3D volume: give one of the files "
+                             f"(rcq render {os.path.join(folder, names[0])})")
+    dtype = np.result_type(*[p.data.dtype for p in parts])
+    data = np.concatenate([p.data.astype(dtype, copy=False) for p in parts], axis=0)
+    pads = {p.padding for p in parts}
+    return Scan(data=data, spacing=first.spacing, origin=first.origin, direction=first.direction, source=folder,
+                format="dicom", padding=pads.pop() if len(pads) == 1 else None)
+
+
+def _read_series_files(folder: str, files, member: str | None, volume: int | None) -> Scan:
+    """The DICOM files ``files`` (one series, GDCM's order) read as one volume: see :func:`_read_dicom_series`."""
+    import SimpleITK as sitk
+
+    reader = sitk.ImageSeriesReader()
+    shown = sitk.ProcessObject.GetGlobalWarningDisplay()
     headers = _slice_headers(files) if len(files) >= 2 else None
     files = _one_orientation(folder, files, headers)
     files = _one_grid(folder, files, member, headers)
