@@ -202,3 +202,31 @@ def test_a_series_of_several_enhanced_multiframe_files_is_read_as_one_volume(tmp
                                          r"\(5 frames\)\) that are not parts of one volume: .* does not continue "
                                          r".* \(it starts 10 mm away"):
         read_scan(str(tmp_path / "twice"))
+
+
+def test_a_fit_target_from_an_xyz_film_is_read_in_colour(tmp_path):
+    r"""A user renders a fit target with an xyz film (``pixel_format="xyz"``; rcq render and Mitsuba write its
+    EXR as channels X, Y, Z), then fits an rgb-film scene to it, ``rcq fit scene.xml target.exr``. Before:
+    rcq.io.read_exr took its Y channel alone: the target read as grey (6 x 8 x 1; a red pixel's 0.2126 Y
+    where the render compares R, G, B 1, 0, 0). Now X, Y, Z are read and converted to linear sRGB R, G, B,
+    as the sweep already read them: 6 x 8 x 3, the colours back to within 1e-5."""
+    import mitsuba as mi
+
+    from rcq.analysis.fit import read_targets
+    from rcq.io import images as io
+
+    mi.set_variant("llvm_ad_rgb")
+    rgb = np.random.default_rng(3).random((6, 8, 3)).astype(np.float32)
+    rgb[0, 0] = (1, 0, 0)
+    xyz = (rgb.astype(np.float64) @ np.linalg.inv(io.XYZ_TO_SRGB).T).astype(np.float32)
+    path = str(tmp_path / "target.exr")
+    io.write_exr(path, xyz, ["X", "Y", "Z"])
+    np.testing.assert_allclose(io.read_exr(path), rgb, atol=1e-5)
+    sensor = mi.load_dict({"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 6,
+                                                           "pixel_format": "rgb"}})
+    target = read_targets([path], [sensor])[0]
+    assert target.shape == (6, 8, 3)
+    np.testing.assert_allclose(target[0, 0], [1, 0, 0], atol=1e-5)
+    bitmap = str(tmp_path / "mitsuba.exr")  # Mitsuba's own writing of an xyz image
+    mi.Bitmap(xyz, mi.Bitmap.PixelFormat.XYZ).write(bitmap)
+    np.testing.assert_allclose(io.read_exr(bitmap), rgb, atol=1e-5)

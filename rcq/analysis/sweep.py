@@ -201,16 +201,8 @@ def _write(exr: str, png: str, img, out: dict):
 
 
 def _read_exr(path: str) -> np.ndarray:
-    """:func:`rcq.io.images.read_exr`, but an xyz film's EXR (channels X, Y, Z, as ``rcq render`` and the sweep
-    write it) as linear sRGB R, G, B: the sweep's differences and PNGs are in sRGB whatever the film."""
-    if os.path.isfile(path):
-        import OpenEXR
-
-        with OpenEXR.File(path) as f:
-            ch = f.channels()
-            if {"X", "Y", "Z"} <= set(ch) and not {"R", "G", "B", "RGB", "RGBA"} & set(ch):
-                xyz = np.stack([np.asarray(ch[c].pixels, np.float32) for c in "XYZ"], axis=-1)
-                return io.xyz_to_rgb(xyz)
+    """:func:`rcq.io.images.read_exr` (an xyz film's EXR, channels X, Y, Z, as linear sRGB R, G, B: the sweep's
+    differences and PNGs are in sRGB whatever the film)."""
     return io.read_exr(path)
 
 

@@ -280,7 +280,9 @@ def write_exr(path: str, img, names=None, *, opacity_alpha: bool = False) -> Non
 
 
 def read_exr(path: str) -> np.ndarray:
-    """Read an EXR written by :func:`write_exr` (or Mitsuba) as float32 (H, W, C)."""
+    """Read an EXR written by :func:`write_exr` (or Mitsuba) as float32 (H, W, C). An xyz film's EXR
+    (channels X, Y, Z, as Mitsuba and ``rcq render`` write it) is read as linear sRGB R, G, B
+    (:func:`xyz_to_rgb`; its A, where it has one, by :func:`read_exr_alpha`), not as its Y alone."""
     import OpenEXR
 
     if not os.path.isfile(path):
@@ -291,6 +293,8 @@ def read_exr(path: str) -> np.ndarray:
             raise RcqError(f"image file {path!r} is a luminance/chroma EXR (channels Y, RY, BY: OpenEXR's "
                            "YCA encoding): rcq reads R, G, B or a grey Y; save it as RGB (e.g. exrmultipart, or "
                            "any EXR writer without the luminance/chroma option)")
+        if {"X", "Y", "Z"} <= set(ch) and not {"R", "G", "B", "RGB", "RGBA"} & set(ch):
+            return xyz_to_rgb(np.stack([np.asarray(ch[c].pixels, np.float32) for c in "XYZ"], axis=-1))
         for name in ("RGBA", "RGB", "Y"):
             if name in ch:
                 px = np.asarray(ch[name].pixels, dtype=np.float32)
