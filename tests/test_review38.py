@@ -230,3 +230,52 @@ def test_a_fit_target_from_an_xyz_film_is_read_in_colour(tmp_path):
     bitmap = str(tmp_path / "mitsuba.exr")  # Mitsuba's own writing of an xyz image
     mi.Bitmap(xyz, mi.Bitmap.PixelFormat.XYZ).write(bitmap)
     np.testing.assert_allclose(io.read_exr(bitmap), rgb, atol=1e-5)
+
+
+def _png16(path, a16, orientation):
+    """``a16`` (H, W, 3 or 4; uint16) as a 16-bit RGB or RGBA PNG with an eXIf chunk saying ``orientation``
+    (as a phone's or a camera app's export carries it); Pillow writes no 16-bit colour PNG."""
+    import struct
+    import zlib
+
+    from PIL import Image
+
+    exif = Image.Exif()
+    exif[0x0112] = orientation
+    h, w, c = a16.shape
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    rows = b"".join(b"\0" + a16[y].astype(">u2").tobytes() for y in range(h))
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 2 if c == 3 else 6, 0,
+                                                                         0, 0))
+                     + chunk(b"eXIf", exif.tobytes().removeprefix(b"Exif\0\0")) + chunk(b"IDAT", zlib.compress(rows))
+                     + chunk(b"IEND", b""))
+    return str(path)
+
+
+@pytest.mark.parametrize("orientation", [3, 6, 8])
+def test_a_16_bit_png_target_is_turned_by_its_exif_orientation_as_8_bit_ones_are(tmp_path, orientation):
+    r"""A user's fit target is a 16-bit PNG (RGB; and RGBA over black) from a phone or camera app that stores
+    the picture as taken and says how to show it in EXIF (eXIf: Orientation 3, 6 or 8), ``rcq fit scene.xml
+    target.png``. An 8-bit PNG of the same picture is read turned, as viewers show it. Before: ffmpeg (the
+    16-bit decoder) turned it on its own, and rcq laid the turned pixels into the stored size's rows: a
+    stored 6 x 4 picture with Orientation 6 came back 4 x 6 (not 6 x 4), its pixels scrambled (Orientation
+    3 came back right: ffmpeg's flip keeps the size). Now ffmpeg decodes it as stored and rcq turns it as
+    imageio turns the 8-bit one: the same shape and pixels (all eight orientations checked in writing this)."""
+    from PIL import Image
+
+    from rcq.analysis.fit import _read_srgb
+
+    a8 = np.random.default_rng(0).integers(0, 256, size=(4, 6, 4)).astype(np.uint8)
+    a8[..., 3] = 255
+    exif = Image.Exif()
+    exif[0x0112] = orientation
+    Image.fromarray(a8[..., :3]).save(tmp_path / "eight.png", exif=exif)
+    want = _read_srgb(str(tmp_path / "eight.png"))
+    assert want.shape == ((6, 4, 3) if orientation in (6, 8) else (4, 6, 3))
+    got = _read_srgb(_png16(tmp_path / "rgb16.png", a8[..., :3].astype(np.uint16) * 257, orientation))
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    got = _read_srgb(_png16(tmp_path / "rgba16.png", a8.astype(np.uint16) * 257, orientation), black_background=True)
+    np.testing.assert_allclose(got, want, atol=1e-6)

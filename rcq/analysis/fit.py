@@ -153,17 +153,28 @@ def _png_format(path: str):
 _PNG16 = {2: ("rgb48le", 3), 4: ("ya16le", 2), 6: ("rgba64le", 4)}
 
 
+def _exif_turned(a: np.ndarray, orientation) -> np.ndarray:
+    """``a`` (H, W, C) as viewers show it: turned and flipped as its EXIF Orientation (1 to 8) says, as
+    Pillow's ImageOps.exif_transpose (and so imageio's ``rotate=True``) turns an 8-bit picture."""
+    turn = {2: lambda x: x[:, ::-1], 3: lambda x: x[::-1, ::-1], 4: lambda x: x[::-1],
+            5: lambda x: x.swapaxes(0, 1), 6: lambda x: np.rot90(x, -1), 7: lambda x: x[::-1, ::-1].swapaxes(0, 1),
+            8: lambda x: np.rot90(x, 1)}.get(orientation)
+    return a if turn is None else np.ascontiguousarray(turn(a))
+
+
 def _read_png16(path: str, size, colour_type: int) -> np.ndarray:
     """A 16-bit RGB, grey + alpha or RGBA PNG's pixels as uint16 (H, W, C), every bit: Pillow keeps the high
-    8 bits of each; the ffmpeg inside imageio-ffmpeg's wheel (a dependency) decodes them whole."""
+    8 bits of each; the ffmpeg inside imageio-ffmpeg's wheel (a dependency) decodes them whole, as stored
+    (not turned by an EXIF Orientation: ffmpeg turns some and not others, and gives the pixels of a turned
+    one in the stored size's rows; :func:`_exif_turned` turns them)."""
     import subprocess
 
     import imageio_ffmpeg
 
     fmt, c = _PNG16[colour_type]
     w, h = size
-    run = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-i", path, "-frames:v", "1", "-f",
-                          "rawvideo", "-pix_fmt", fmt, "-"], capture_output=True, check=False)
+    run = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-noautorotate", "-i", path, "-frames:v",
+                          "1", "-f", "rawvideo", "-pix_fmt", fmt, "-"], capture_output=True, check=False)
     if run.returncode != 0 or len(run.stdout) != w * h * c * 2:
         raise OptionError(f"fit: target image {path!r}: a 16-bit PNG that ffmpeg could not decode "
                           f"({run.stderr.decode(errors='replace').strip()[-200:] or 'no pixels'}); save it as an "
@@ -235,9 +246,10 @@ def _read_srgb(path: str, black_background: bool = False) -> np.ndarray:
         keyed = im.mode in ("P", "L", "RGB", "I;16") and key is not None  # imageio drops
         grey, size, icc = im.mode in ("L", "I;16"), im.size, im.info.get("icc_profile")
         gamma = None if icc or "srgb" in im.info else im.info.get("gamma")
+        orientation = im.getexif().get(0x0112)  # EXIF Orientation (a PNG's eXIf chunk)
     png = _png_format(path)
     if png is not None and png[0] == 16 and png[1] in _PNG16:  # all 16 bits, and a tRNS key compared with them
-        a = _read_png16(path, size, png[1])
+        a = _exif_turned(_read_png16(path, size, png[1]), orientation)  # turned as imageio turns 8 bits
         if keyed and png[1] == 2:
             a = np.concatenate([a, np.where(np.all(a == np.asarray(key), axis=-1), 0, 65535)[..., None]],
                                axis=2).astype(np.uint16)
