@@ -279,3 +279,44 @@ def test_a_16_bit_png_target_is_turned_by_its_exif_orientation_as_8_bit_ones_are
     np.testing.assert_allclose(got, want, atol=1e-6)
     got = _read_srgb(_png16(tmp_path / "rgba16.png", a8.astype(np.uint16) * 257, orientation), black_background=True)
     np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_paraview_presets_say_what_is_wrong_with_a_log_range_and_what_is_not_applied(tmp_path):
+    r"""A user gives ParaView colour maps, ``rcq render ct.nii --preset map.json``. (1) A log-scale preset
+    without Points (a colour map alone, "UseLogScale": 1) whose RGBPoints run from 0 to 100. Before:
+    refused as "its opacity: a log scale needs values above 0 (the first is 0)": an opacity the preset does
+    not have. Now: "is on a log scale (UseLogScale) but its RGBPoints range [0, 100] reaches 0 or below",
+    with what to change. (2) A preset with "UseBelowRangeColor": 1 and "UseAboveRangeColor": 1 (ParaView's
+    red below, green above the range). Before: passed over silently (those values took the map's end
+    colours). Now a warning names each and says what rcq draws instead. (An XML colour map with
+    indexedLookup="1", as ParaView writes it, was and is refused as categorical.)"""
+    from rcq.errors import OptionError
+    from rcq.scan import foreign
+
+    with pytest.raises(OptionError, match=r"ParaView preset 'logmap' is on a log scale \(UseLogScale\) but its "
+                                          r"RGBPoints range \[0, 100\] reaches 0 or below.*its RGBPoints above 0"):
+        foreign.from_paraview([{"Name": "logmap", "RGBPoints": [0, 0, 0, 0, 100, 1, 1, 1], "UseLogScale": 1}],
+                              "map.json")
+    with pytest.raises(OptionError, match=r"'pts''s opacity: a log scale needs values above 0"):  # Points of its own
+        foreign.from_paraview([{"Name": "pts", "RGBPoints": [1, 0, 0, 0, 100, 1, 1, 1], "UseLogScale": 1,
+                                "Points": [0, 0, 0.5, 0, 100, 1, 0.5, 0]}], "map.json")
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        out = foreign.from_paraview([{"Name": "ends", "RGBPoints": [1, 0, 0, 0, 100, 1, 1, 1],
+                                      "UseBelowRangeColor": 1, "BelowRangeColor": [1, 0, 0],
+                                      "UseAboveRangeColor": 1, "AboveRangeColor": [0, 1, 0]}], "map.json")
+    text = [str(w.message) for w in said]
+    assert any("sets UseBelowRangeColor (BelowRangeColor [1, 0, 0]), which rcq does not apply: values below the "
+               "colour map's range take its first colour" in t for t in text), text
+    assert any("sets UseAboveRangeColor (AboveRangeColor [0, 1, 0])" in t and "its last colour" in t for t in text)
+    assert out["tf"]["color"][0] == [1, 0, 0, 0]
+    with warnings.catch_warnings(record=True) as said:  # set to 0 (ParaView's default, written by its Export)
+        warnings.simplefilter("always")
+        foreign.from_paraview([{"Name": "off", "RGBPoints": [1, 0, 0, 0, 100, 1, 1, 1], "UseBelowRangeColor": 0,
+                                "BelowRangeColor": [1, 0, 0]}], "map.json")
+    assert not [w for w in said if "RangeColor" in str(w.message)]
+    xml = tmp_path / "map.xml"
+    xml.write_text('<ColorMaps><ColorMap name="labels" space="RGB" indexedLookup="1"><Point x="0" o="1" r="0" g="0" '
+                   'b="0"/><Point x="1" o="1" r="1" g="1" b="1"/></ColorMap></ColorMaps>', encoding="utf-8")
+    with pytest.raises(OptionError, match=r"is categorical \(indexedLookup"):
+        foreign.read_xml(str(xml))

@@ -20,9 +20,10 @@
   Preset maps a preset onto the colour map's current range (the data's) unless "Use preset range" is
   ticked; rcq takes the values as they are (data units, as a preset saved from the Color Map Editor holds
   them; ``--preset FILE@data`` rescales, in log space for a log-scale map as ParaView does), and warns,
-  naming ``@data``, where they miss the data. Its opacities are per ParaView's default scalar opacity unit
-  distance for the scan (the bounds' diagonal over the cube root of the cell count: about 1.7 voxels on a
-  cube), as ParaView shows it.
+  naming ``@data``, where they miss the data. ``UseBelowRangeColor`` and ``UseAboveRangeColor`` are not
+  applied (values beyond the range take the end colours), with a warning. Its opacities are per ParaView's
+  default scalar opacity unit distance for the scan (the bounds' diagonal over the cube root of the cell
+  count: about 1.7 voxels on a cube), as ParaView shows it.
 
 * **Slicer's XML** (its ``presets.xml``, a ``.mrml`` scene): the ``VolumeProperty`` elements, whose
   ``scalarOpacity``, ``gradientOpacity`` and ``colorTransfer`` attributes are the ``.vp`` lines; and
@@ -236,6 +237,19 @@ def from_paraview(obj, where: str, name: str | None = None) -> dict:
     rgb = rgb.reshape(-1, 4)  # a preset's colour nodes are linear (midpoint 0.5, sharpness 0)
     pts = p.get("Points")
     ramp = not pts  # a colour map alone (most of ParaView's presets): ParaView's default opacity ramp
+    if ramp and p.get("UseLogScale", False) and len(rgb) > 1 and not float(rgb[:, 0].min()) > 0:
+        # else refused as "its opacity" needing values above 0: the ramp the preset does not have
+        raise OptionError(f"{where}: ParaView preset {name!r} is on a log scale (UseLogScale) but its RGBPoints range "
+                          f"[{float(rgb[:, 0].min()):g}, {float(rgb[:, 0].max()):g}] reaches 0 or below, where a log "
+                          "has no value (it has no 'Points': its opacity would be ParaView's default ramp over that "
+                          "range): start its RGBPoints above 0, or set UseLogScale to 0")
+    for key in ("Below", "Above"):  # ParaView's colour for values beyond the map's range, where it is used
+        if p.get(f"Use{key}RangeColor", False) not in (False, 0, "0", "false"):
+            side = "first" if key == "Below" else "last"
+            warnings.warn(f"{where}: ParaView preset {name!r} sets Use{key}RangeColor ({key}RangeColor "
+                          f"{p.get(f'{key}RangeColor', '?')}), which rcq does not apply: values {key.lower()} the "
+                          f"colour map's range take its {side} colour (rcq's TF clamps at its ends), where ParaView "
+                          f"draws them in the {key.lower()}-range colour", stacklevel=4)
     op = _ramp(rgb) if ramp else np.asarray(pts, dtype=np.float64)
     if op.size % 4:
         raise OptionError(f"{where}: ParaView preset {name!r}: 'Points' must be x, opacity, midpoint, sharpness per "
