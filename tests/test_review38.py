@@ -25,16 +25,18 @@ def status(key):
         if line.startswith(key):
             return int(line.split()[1]) * 1024
 
-read_scan(sys.argv[2])  # once on a small scan of the same kind: what a first reading loads
+vol = int(sys.argv[4]) if len(sys.argv) > 4 else None  # one volume of a 4D file
+read_scan(sys.argv[2], volume=vol)  # once on a small scan of the same kind: what a first reading loads
 gc.collect()
 open("/proc/self/clear_refs", "w").write("5")  # the peak (VmHWM) from here
 base = status("VmRSS")
-scan = read_scan(sys.argv[1])
+scan = read_scan(sys.argv[1], volume=vol)
 peak = status("VmHWM") - base
 if sys.argv[1].endswith(".vti"):
     want = np.load(sys.argv[3])
 else:  # the voxels as ITK's reader gives them (what rcq read before)
-    want = sitk.GetArrayFromImage(sitk.ReadImage(sys.argv[1]))
+    img = sitk.ReadImage(sys.argv[1])
+    want = sitk.GetArrayFromImage(img if vol is None else img[:, :, :, vol])
 assert scan.data.dtype == want.dtype and np.array_equal(scan.data, want), (scan.data.dtype, want.dtype)
 assert scan.data.flags.writeable
 print(peak / scan.data.nbytes)
@@ -320,3 +322,32 @@ def test_paraview_presets_say_what_is_wrong_with_a_log_range_and_what_is_not_app
                    'b="0"/><Point x="1" o="1" r="1" g="1" b="1"/></ColorMap></ColorMaps>', encoding="utf-8")
     with pytest.raises(OptionError, match=r"is categorical \(indexedLookup"):
         foreign.read_xml(str(xml))
+
+
+def test_one_volume_of_a_4d_nifti_is_read_alone(tmp_path):
+    r"""A researcher renders one volume of an fMRI time series (here 128 x 128 x 40 x 12 int16, 15.7 MiB; theirs
+    hundreds of volumes), ``rcq render bold.nii --volume 7``, or forgets ``--volume``. Before: ITK read the
+    whole series (into its buffer and the image's) and rcq then took volume 7: a peak of 23.9 times the
+    volume's size (24.1 from .nii.gz); without --volume the refusal came after reading it all. Now only volume
+    7's bytes are read, from its offset, into its array: 1.01 (1.28 from .nii.gz, the volumes before it inflated
+    on the way), the values and placement ITK's; the refusal ("is 4D (12 volumes ...): pick one with --volume K")
+    comes from the header."""
+    import nibabel as nib
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    if not _can_measure_peak():
+        pytest.skip("needs Linux's /proc/self/clear_refs (writable) to measure the peak")
+    data = np.random.default_rng(0).integers(-1000, 2000, size=(128, 128, 40, 12)).astype(np.int16)
+    path, small = str(tmp_path / "bold.nii"), str(tmp_path / "small.nii")
+    nib.Nifti1Image(data, np.diag([2.0, 2.0, 3.0, 1.0])).to_filename(path)
+    nib.Nifti1Image(data[:8, :8, :4], np.diag([2.0, 2.0, 3.0, 1.0])).to_filename(small)
+    with pytest.raises(SceneError, match=r"is 4D \(12 volumes of \(128, 128, 40\)"):
+        read_scan(path)
+    out = subprocess.run([sys.executable, "-c", _PEAK, path, small, "-", "7"], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=120, env=_peak_env())
+    assert out.returncode == 0, out.stderr
+    ratio = float(out.stdout.split()[-1])
+    assert ratio < 1.5, ratio
+    np.testing.assert_allclose(read_scan(path, volume=7).spacing, [2, 2, 3])

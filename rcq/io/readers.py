@@ -307,8 +307,9 @@ _NIFTI_TYPES = {2: "u1", 4: "i2", 8: "i4", 16: "f4", 64: "f8", 256: "i1", 512: "
                 1280: "u8"}
 
 
-def _nifti_voxels(path: str, reader) -> tuple[np.ndarray, tuple] | None:
-    """The voxels of a 3D scalar NIfTI-1 file (``.nii``, ``.nii.gz``), (z, y, x), read into their array once,
+def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | None:
+    """The voxels of a 3D scalar NIfTI-1 file (``.nii``, ``.nii.gz``), or of volume ``volume`` of a 4D one
+    (its bytes alone; refused from the header where none is given), (z, y, x), read into their array once,
     as ITK's reader gives them: its type (``reader``: an ImageFileReader that has read the information), NaN
     and Inf made 0, then ``scl_slope`` (0 taken as 1) and ``scl_inter`` applied in double precision to the
     voxels as float32 (float64 for float64 voxels). ITK's reader reads the file into a buffer of its own and
@@ -334,10 +335,16 @@ def _nifti_voxels(path: str, reader) -> tuple[np.ndarray, tuple] | None:
     offset = float(np.frombuffer(head, order + "f4", 1, 108)[0])
     disk = _NIFTI_TYPES.get(datatype)
     size = tuple(int(s) for s in reader.GetSize())
+    nd = reader.GetDimension()
     if disk is None or not (np.isfinite(slope) and np.isfinite(inter)) or not 1 <= dim[0] <= 7 \
-            or reader.GetDimension() != 3 or reader.GetNumberOfComponents() != 1 or offset < 348 \
-            or offset != int(offset) or [int(d) for d in dim[1:dim[0] + 1]] != list(size) + [1] * (dim[0] - 3):
+            or nd not in (3, 4) or (nd == 3 and volume is not None) or reader.GetNumberOfComponents() != 1 \
+            or offset < 348 or offset != int(offset) \
+            or [int(d) for d in dim[1:dim[0] + 1]] != list(size) + [1] * (dim[0] - nd):
         return None
+    if nd == 4:  # one volume of a time series: its own bytes
+        k = _volume_index(path, size[3], volume, size[:3])
+        size = size[:3]
+        offset += k * int(np.prod(size)) * np.dtype(disk).itemsize
     slope = slope or 1.0  # as ITK (and niftilib): a slope of 0 is 1
     rescale = slope != 1.0 or inter != 0.0
     disk = np.dtype(order + disk)
@@ -1505,11 +1512,11 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             sitk.ProcessObject.SetGlobalWarningDisplay(False)  # stderr: rcq places NIfTI by nibabel's affine
         fast = None
         try:
-            if low.endswith((".nii", ".nii.gz")) and volume is None:  # read once, not twice as ITK's reader does
+            if low.endswith((".nii", ".nii.gz")):  # read once, not twice as ITK's reader does
                 reader = sitk.ImageFileReader()
                 reader.SetFileName(path)
                 reader.ReadImageInformation()
-                fast = _nifti_voxels(path, reader)
+                fast = _nifti_voxels(path, reader, volume)
             img = sitk.ReadImage(path) if fast is None else None
         except RuntimeError as exc:
             said = str(exc).strip().splitlines()[-1]
@@ -1529,9 +1536,14 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         if fast is None:
             scan = _from_sitk(img, path, fmt, volume)
         else:
-            scan = Scan(data=fast[0], spacing=np.array(reader.GetSpacing()), source=path, format=fmt,
-                        origin=LPS_TO_RAS @ np.array(reader.GetOrigin(), dtype=np.float64),
-                        direction=LPS_TO_RAS @ np.array(reader.GetDirection(), dtype=np.float64).reshape(3, 3))
+            nd = reader.GetDimension()  # 4: one volume of a time series, placed as ITK's img[:, :, :, k] places it
+            d = np.array(reader.GetDirection(), dtype=np.float64).reshape(nd, nd)
+            at = np.array(reader.GetOrigin(), dtype=np.float64)
+            if nd == 4:
+                at = at + d[:, 3] * reader.GetSpacing()[3] * _volume_index(path, reader.GetSize()[3], volume, ())
+            scan = Scan(data=fast[0], spacing=np.array(reader.GetSpacing()[:3]), source=path, format=fmt,
+                        origin=LPS_TO_RAS @ at[:3],
+                        direction=LPS_TO_RAS @ d[:3, :3])
         if low.endswith((".nrrd", ".nhdr")):
             scan = _nrrd_in_mm(scan, path)
         if low.endswith(NIFTI_EXTENSIONS):
