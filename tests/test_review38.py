@@ -117,17 +117,20 @@ def test_nifti_voxels_read_as_itks_reader_gives_them(tmp_path):
                        for w in said), (path, [str(w.message) for w in said])
 
 
-def test_reading_a_raw_appended_vti_holds_its_voxels_once(tmp_path):
-    r"""A researcher reads a CT saved from VTK as .vti with raw appended data (here 384 x 384 x 40 int16,
-    11 MiB), ``rcq render ct.vti``. Before: the whole file was read into memory and the voxels copied out of
-    it (the file's bytes read-only): 1.99 times the scan's size at the peak. Now only the XML is read; the
-    voxels are read from the file at their offset into their array: 1.00."""
+@pytest.mark.parametrize("compress", [False, True])
+def test_reading_an_appended_vti_holds_its_voxels_once(tmp_path, compress):
+    r"""A researcher reads a CT saved from VTK as .vti with raw appended data, uncompressed or zlib-compressed
+    (ParaView's default) (here 384 x 384 x 40 int16, 11 MiB), ``rcq render ct.vti``. Before: the whole file
+    was read into memory and the voxels copied out of it (the file's bytes read-only), or inflated from it:
+    1.99 (uncompressed) and 1.83 (zlib) times the scan's size at the peak. Now only the XML is read; the
+    voxels are read from the file at their offset into their array, or its blocks read one at a time and
+    inflated into it: 1.00 and 1.00."""
     if not _can_measure_peak():
         pytest.skip("needs Linux's /proc/self/clear_refs (writable) to measure the peak")
     data = np.random.default_rng(0).integers(-1000, 2000, size=(40, 384, 384)).astype(np.int16)
     np.save(tmp_path / "want.npy", data)
-    path = _vti(tmp_path / "ct.vti", data, False)
-    small = _vti(tmp_path / "small.vti", data[:4, :8, :8], False)
+    path = _vti(tmp_path / "ct.vti", data, compress)
+    small = _vti(tmp_path / "small.vti", data[:4, :8, :8], compress)
     out = subprocess.run([sys.executable, "-c", _PEAK, path, small, str(tmp_path / "want.npy")], cwd=tmp_path,
                          capture_output=True, text=True, timeout=120, env=_peak_env())
     assert out.returncode == 0, out.stderr

@@ -134,15 +134,27 @@ def _split(path: str) -> tuple[bytes | bytearray, int | None]:
 
 
 def _appended(path: str, start: int, at: int, src: _Source, dt: np.dtype, raw: bool) -> np.ndarray:
-    """The values of the array at ``at`` in the appended data (from byte ``start`` of the file). Raw and
-    uncompressed: read from the file into their array, once (not the file's bytes and then the array)."""
-    if not raw or src.decompress is not None:
+    """The values of the array at ``at`` in the appended data (from byte ``start`` of the file). Raw: read from
+    the file into their array, once (not the file's bytes and then the array); compressed, block by block."""
+    if not raw:
         with open(path, "rb") as fh:
             fh.seek(start)
             rest = fh.read()
-        if not raw:
-            return np.frombuffer(src.b64(rest.decode("ascii", "replace"), at), dt)
-        return np.frombuffer(src.raw(memoryview(rest), at), dt)
+        return np.frombuffer(src.b64(rest.decode("ascii", "replace"), at), dt)
+    if src.decompress is not None:  # the blocks read from the file one at a time, inflated into one buffer
+
+        class Blocks:  # blob[a:b] of the appended data after the header, read from the file
+            def __getitem__(self, part: slice) -> bytes:
+                fh.seek(start + at + n + part.start)
+                return fh.read(part.stop - part.start)
+
+        with open(path, "rb") as fh:
+            def take(k: int) -> bytes:
+                fh.seek(start + at)
+                return fh.read(k)
+
+            words, n = src._header(take)
+            return np.frombuffer(src._inflate(words, Blocks()), dt)
     size = src.hdr.itemsize
     with open(path, "rb") as fh:
         fh.seek(start + at)
