@@ -762,7 +762,61 @@ def _threads_kept():
             dr.set_thread_count(n)
 
 
+def _sigint_ignored_at_exit() -> None:
+    """SIGINT ignored once the interpreter exits (an atexit hook; once per process, from the main thread).
+    Python puts SIGINT back to its default (killed by the signal) as it starts to shut down, and the shutdown
+    (the GC, then Mitsuba's and Dr.Jit's teardown) took 0.2 to 0.5 s here: a second Ctrl-C in that window, or
+    a single one a moment after a command ended, killed the process (exit -2, 20 of 20 double Ctrl-C's in a
+    sweep's check) after it had said ``rcq: interrupted``. The status is decided by then; SIGTERM and SIGQUIT
+    still end a shutdown that hangs."""
+    import atexit
+    import signal
+    import threading
+
+    if _sigint_ignored_at_exit.done or threading.current_thread() is not threading.main_thread():
+        return
+    _sigint_ignored_at_exit.done = True
+    atexit.register(signal.signal, signal.SIGINT, signal.SIG_IGN)
+
+
+_sigint_ignored_at_exit.done = False
+
+
+def _interrupted(exc: BaseException, argv) -> int:
+    """:func:`_say_interrupted` with SIGINT ignored from then on: a second Ctrl-C as the line was said escaped
+    :func:`main` (a KeyboardInterrupt's traceback, exit -2). The command's own process (``argv`` None) keeps it
+    ignored until it exits (its status is decided); a program's call puts its handler back."""
+    import signal
+    import threading
+
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if threading.current_thread() is threading.main_thread() \
+        else None
+    try:
+        return _say_interrupted(exc)
+    finally:
+        if old is not None and argv is not None:
+            signal.signal(signal.SIGINT, old)
+
+
+def _no_unhandled_interrupt_noted() -> None:
+    """Clear CPython's note of an unhandled KeyboardInterrupt. A Ctrl-C that lands while a string is being
+    ``exec``'d (an import under way: SciPy's ``exec("from numpy import *")``, found here) sets it even though
+    the KeyboardInterrupt is caught further up, and ``python -m rcq`` then ended by killing itself with SIGINT
+    (exit -2) after rcq had said ``rcq: interrupted`` and returned 130 (2 of 16 single Ctrl-C's in a sweep's
+    check; the console script and ``python -c`` exit otherwise and never show it). Each string ``exec`` clears
+    the note as it starts (CPython's run_eval_code_obj), so an empty one does."""
+    exec("None", {})  # a constant string, for its side effect above
+
+
 def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    finally:  # registered last, run first: before the other exit hooks (Dask's) too
+        _sigint_ignored_at_exit()
+        _no_unhandled_interrupt_noted()
+
+
+def _main(argv) -> int:
     try:
         try:
             parser = build_parser()
@@ -783,14 +837,14 @@ def main(argv=None) -> int:
     except SystemExit:
         raise
     except KeyboardInterrupt as exc:
-        return _say_interrupted(exc)
+        return _interrupted(exc, argv)
     except BrokenPipeError:  # stdout's reader went (`rcq sweep ... | head -1`): stop quietly, as `ls | head` does
         with contextlib.suppress(OSError):  # and no second BrokenPipeError when Python flushes stdout at exit
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141  # 128 + SIGPIPE, a shell's status for a writer its pipe's reader left
     except Exception as exc:  # one clear line instead of a traceback
         if _interruption(exc) is not None:  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
-            return _say_interrupted(_interruption(exc))
+            return _interrupted(_interruption(exc), argv)
         print(f"rcq: error: {_friendly(exc)}", file=sys.stderr)
         if os.environ.get("RCQ_DEBUG"):
             raise

@@ -1,0 +1,64 @@
+"""Review 39: long runs in the command line (sweep, study, orbit, fit): Ctrl-C, start-up, shared folders,
+leftovers, Dask workers."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+
+import rcq.scenes
+
+
+def _popen(args, tmp_path, setup: str = "", **kw):
+    """``rcq ARGS`` in a process of its own; ``setup``: Python run before (a module's constant set)."""
+    code = f"import sys\n{setup}\nfrom rcq.cli import main\nraise SystemExit(main())"
+    return subprocess.Popen([sys.executable, "-c", code, *args], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_second_ctrl_c_after_the_interrupted_line_still_exits_130(tmp_path):
+    """``rcq sweep iso --param res=16,...,115 -o out``; Ctrl-C while it checks the 100 combinations, and again
+    as it says ``rcq: interrupted``. Before: exit -2 (killed by SIGINT): Python puts SIGINT back to its default
+    as it shuts down, and the shutdown took 0.2 to 0.5 s (``python -m rcq sweep``, the second Ctrl-C 0.05 s
+    after the first: -2 in 19 of 20 runs, this and the cause below). Now 130 (20 of 20), the one line said and
+    no traceback."""
+    values = ",".join(str(16 + i) for i in range(100))
+    p = _popen(["sweep", rcq.scenes.path("iso.xml"), "--param", f"res={values}", "--spp", "1", "-o",
+                str(tmp_path / "out")], tmp_path,
+               "import rcq.analysis.sweep as s; s.CHECK_SAID_S = 0")  # said at once, not after 5 s
+    try:
+        line = p.stdout.readline()
+        assert line.startswith("checking the 100 combinations"), line
+        p.send_signal(signal.SIGINT)
+        said = p.stderr.readline()
+        p.send_signal(signal.SIGINT)  # the second Ctrl-C, at once
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert said == "rcq: interrupted\n", said + err
+    assert p.returncode == 130, (p.returncode, err)
+    assert "Traceback" not in err, err
+    assert not (tmp_path / "out").exists()  # stopped in the check: nothing written
+
+
+def test_ctrl_c_caught_inside_a_string_exec_does_not_kill_python_m_rcq(tmp_path):
+    """``python -m rcq sweep ...``, Ctrl-C once, landing while an import exec's a string (SciPy's
+    ``exec("from numpy import *")``, imported during a sweep's check): CPython notes the KeyboardInterrupt as
+    unhandled although rcq catches it, and under ``-m`` exits by killing itself with SIGINT. Before: the line
+    ``rcq: interrupted`` said, then exit -2 (2 of 16 single Ctrl-C's at random moments of a sweep's check);
+    now 130. The command here (``rcq scenes``) raises the KeyboardInterrupt inside a string ``exec``, as that
+    Ctrl-C did."""
+    (tmp_path / "go.py").write_text(
+        "import rcq.cli\n"
+        "def interrupted(args):\n"
+        "    exec('raise KeyboardInterrupt')  # as a Ctrl-C inside an import's exec\n"
+        "rcq.cli.cmd_scenes = interrupted\n"
+        "import runpy\n"
+        "runpy.run_module('rcq', run_name='__main__')\n", encoding="utf-8")
+    p = subprocess.run([sys.executable, "-m", "go", "scenes", "-o", str(tmp_path / "s")], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert p.stderr == "rcq: interrupted\n", p.stderr
+    assert p.returncode == 130, (p.returncode, p.stderr)
+
