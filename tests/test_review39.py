@@ -3,6 +3,7 @@ leftovers, Dask workers."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -62,3 +63,45 @@ def test_ctrl_c_caught_inside_a_string_exec_does_not_kill_python_m_rcq(tmp_path)
     assert p.stderr == "rcq: interrupted\n", p.stderr
     assert p.returncode == 130, (p.returncode, p.stderr)
 
+
+def test_a_refusal_by_a_shared_folder_names_the_run_that_holds_it(tmp_path, monkeypatch):
+    """``rcq study -o out`` and, as it starts (its folder's lock taken, nothing written yet: the study's
+    checks), ``rcq sweep iso --param ... -o out``: before, the sweep's refusal said ``sweep: another rcq
+    sweep is writing into 'out'`` (its own kind; no sweep ran). Now ``sweep: another rcq study is writing
+    into 'out' (process N; ...`` with the study's process id; a study refused by a sweep's lock (of this
+    process) names the sweep. (The study here waits once its lock is taken.)"""
+    import pytest
+
+    from rcq.analysis import study as st
+    from rcq.analysis.sweep import run_sweep
+    from rcq.errors import RcqError
+    from rcq.io.images import FolderLock
+
+    out = tmp_path / "out"
+    wait = ("import time, rcq.io.images as im\n"
+            "take = im.FolderLock.take\n"
+            "def taken(self, folder):\n"
+            "    take(self, folder); print('taken', flush=True); time.sleep(60)\n"
+            "im.FolderLock.take = taken")
+    p = _popen(["study", "-o", str(out), "--quick"], tmp_path, wait)
+    try:
+        assert p.stdout.readline() == "taken\n", p.communicate()[1] if p.poll() is not None else ""
+        with pytest.raises(RcqError, match=rf"sweep: another rcq study is writing into '.*out' \(process {p.pid};"):
+            run_sweep(rcq.scenes.path("iso.xml"), [("samples_per_voxel", ["1", "2"])], str(out),
+                      defines={"res": "8"}, spp=1, progress=lambda line: None)
+    finally:
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=60)
+    assert not (out / "samples_per_voxel-1.exr").exists()
+
+    monkeypatch.setattr(st, "SECTIONS", ())
+    other = tmp_path / "other"
+    other.mkdir()
+    held = FolderLock("sweep")
+    held.take(str(other))
+    try:
+        with pytest.raises(RcqError, match=rf"study: another rcq sweep is writing into '.*other' \(process "
+                                           rf"{os.getpid()};"):
+            st.run_study(str(other), quick=True, progress=lambda line: None)
+    finally:
+        held.release()

@@ -105,13 +105,58 @@ def remove_stale(folder: str) -> list[str]:
     return gone
 
 
+#: what each run that locks a folder is, as the user started it
+_RUNS = {"sweep": "rcq sweep", "study": "rcq study", "--orbit": "rcq render --orbit"}
+
+#: the folders this process holds locks on, (st_dev, st_ino) -> the run's ``what``
+_HELD: dict = {}
+
+
+def _run_of(pid: int) -> str | None:
+    """The run (a :data:`_RUNS` key) rcq process ``pid`` is, from its command line (Linux's /proc)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            words = fh.read().decode("utf-8", "replace").split("\0")
+    except OSError:
+        return None
+    for w in words[1:]:
+        if w in ("sweep", "study"):
+            return w
+        if w == "render":
+            return "--orbit" if any(x == "--orbit" or x.startswith("--orbit=") for x in words) else None
+    return None
+
+
+def lock_holder(folder: str) -> tuple[str | None, int | None]:
+    """Who holds the :class:`FolderLock` of ``folder``: (``what``, pid), either None where not known (a
+    lock of this process: its own record; another's: Linux's /proc/locks and the holder's command line)."""
+    try:
+        st = os.stat(folder)
+    except OSError:
+        return None, None
+    if (st.st_dev, st.st_ino) in _HELD:
+        return _HELD[(st.st_dev, st.st_ino)], os.getpid()
+    try:
+        with open("/proc/locks", encoding="ascii", errors="replace") as fh:
+            lines = fh.read().splitlines()
+    except OSError:
+        return None, None
+    where = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    for line in lines:
+        f = line.split()
+        if len(f) >= 6 and f[1] == "FLOCK" and f[3] == "WRITE" and f[5] == where and f[4].isdigit():
+            return _run_of(int(f[4])), int(f[4])
+    return None, None
+
+
 class FolderLock:
     """One run at a time in an output folder: an exclusive ``flock`` of the folder itself, held from
     :meth:`take` to :meth:`release` (or the process's end: a killed run leaves no lock behind). Where the
-    file system has no such locks, none is taken."""
+    file system has no such locks, none is taken. A refusal names the run that holds the lock and its
+    process (review39: a study refused by a sweep's folder said "another rcq study is writing")."""
 
     def __init__(self, what: str, refusal: str | None = None):
-        self.what, self.refusal, self.fd = what, refusal, None
+        self.what, self.refusal, self.fd, self.held = what, refusal, None, None
 
     def take(self, folder: str) -> None:
         import fcntl
@@ -126,16 +171,23 @@ class FolderLock:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            raise RcqError(self.refusal or f"{self.what}: another rcq {self.what} is writing into {folder!r} (two at "
-                           "once would move or overwrite each other's files); wait for it to end, or choose another "
-                           "folder") from None
+            run, pid = lock_holder(folder)
+            if self.refusal and run in (None, self.what):
+                raise RcqError(self.refusal) from None
+            raise RcqError(f"{self.what}: another {_RUNS.get(run, 'rcq run')} is writing into {folder!r} ("
+                           + (f"process {pid}; " if pid else "") + "two at once would move or overwrite each "
+                           "other's files); wait for it to end, or choose another folder") from None
         except OSError:  # no locks on this file system
             os.close(fd)
             return
         self.fd = fd
+        st = os.fstat(fd)
+        self.held = (st.st_dev, st.st_ino)
+        _HELD[self.held] = self.what
 
     def release(self) -> None:
         if self.fd is not None:
+            _HELD.pop(self.held, None)
             os.close(self.fd)  # the lock goes with it
             self.fd = None
 
