@@ -16,17 +16,45 @@ import importlib
 import json
 import os
 
+#: digests of files by what ``os.stat`` says of them (device, inode, size, mtime, ctime): each file the run's
+#: renders load is hashed once (review39: a sweep hashed its data at the start and in every render's key, 1 to
+#: 4.5 s a GB each time: 101 hashes in a 100-render sweep). Any write changes the ctime, which no tool
+#: can set back, and a replaced file is another inode; a file changed within the last second is not kept
+#: (the clock behind the times is coarse).
+_DIGESTS: dict = {}
+
+#: how recent a change keeps a file's digest out of :data:`_DIGESTS`
+RECENT_NS = 1_000_000_000
+
+
+def _hash_file(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
 
 def file_digest(path: str) -> str:
-    """SHA-256 of a file's content ("missing" if it cannot be read)."""
-    h = hashlib.sha256()
+    """SHA-256 of a file's content ("missing" if it cannot be read); a file unchanged since this process
+    hashed it is not read again (:data:`_DIGESTS`)."""
+    import stat
+    import time
+
     try:
-        with open(path, "rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
+        st = os.stat(path)
+        seen = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+        if seen in _DIGESTS:
+            return _DIGESTS[seen]
+        sha = _hash_file(path)
+        after = os.stat(path)
     except OSError:
         return "missing"
-    return h.hexdigest()
+    if (stat.S_ISREG(st.st_mode) and seen == (after.st_dev, after.st_ino, after.st_size, after.st_mtime_ns,
+                                              after.st_ctime_ns)
+            and time.time_ns() - max(st.st_mtime_ns, st.st_ctime_ns) > RECENT_NS):
+        _DIGESTS[seen] = sha
+    return sha
 
 
 @functools.cache

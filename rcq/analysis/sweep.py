@@ -562,7 +562,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     serial = workers is None and not scheduler
     try:  # in this process, the scenes checked are the ones rendered
         masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial)
-        data = _data_digests(scene_path, params, defines, reference)  # the files it loads, checked (review31)
+        data = _data_digests(scene_path, params, defines, reference, progress)  # checked later (review31)
         _claim_folder(out_dir, scene_path, fresh, _lock, progress)
     except BaseException:
         if serial:
@@ -697,9 +697,14 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     return result
 
 
-def _data_digests(scene_path: str, params, defines: dict, reference) -> dict:
+#: files the scenes load of this size in all or more are said before they are hashed (1 to 4.5 s a GB)
+DIGEST_SAID_BYTES = 256 << 20
+
+
+def _data_digests(scene_path: str, params, defines: dict, reference, progress=None) -> dict:
     """The content (SHA-256) of every file the sweep's scenes load (a volume, a TF file, an include), by its
-    name as a render's key has it (relative to the scene's folder), at the start of the sweep."""
+    name as a render's key has it (relative to the scene's folder), at the start of the sweep; said where
+    they are large (review39: seconds without a word; the renders' keys reuse these digests)."""
     from rcq.analysis.provenance import file_digest
     from rcq.io.scene import scene_files
 
@@ -709,6 +714,10 @@ def _data_digests(scene_path: str, params, defines: dict, reference) -> dict:
     for d in {_defs_key(_split(c, defines)[0]) for c in configs + ([dict(reference)] if reference else [])}:
         for f in scene_files(scene_path, dict(d)):
             paths.setdefault(os.path.relpath(f, folder), f)
+    size = sum(os.path.getsize(f) for f in paths.values() if os.path.isfile(f))
+    if progress is not None and size >= DIGEST_SAID_BYTES:
+        progress(f"hashing the files the scenes load ({len(paths)}, {size / 1e9:.1f} GB) to notice an edit "
+                 "during the sweep ...")
     return {rel: file_digest(f) for rel, f in paths.items()}
 
 
