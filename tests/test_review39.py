@@ -137,3 +137,61 @@ def test_a_sweep_hashes_each_data_file_once_and_says_so_when_large(tmp_path, mon
     with open(f, "r+b") as fh:  # the same size, its content edited in place
         fh.write(b"b")
     assert provenance.file_digest(str(f)) != before and hashed.count("grid.bin") == 2
+
+
+def test_temporary_files_named_the_old_way_go_once_a_day_old(tmp_path):
+    """A folder holding what an rcq of before review31 left when killed (``.rcq-k3j9x_2a.exr``, a staged
+    ``.rcq-staged-0qz8h1mw/``, a scan's ``rcq-scan-...`` volume folder in /tmp): before, never removed (no
+    process id in the name: 3 of 3 left after the next run's write). Now removed by the next write once a
+    day old; a fresh one (a running old rcq's) and names not rcq's are left."""
+    from rcq.io import images
+
+    old = [tmp_path / ".rcq-k3j9x_2a.exr", tmp_path / ".rcq-staged-0qz8h1mw", tmp_path / "rcq-scan-a1b2c3d4"]
+    old[0].write_bytes(b"half an EXR")
+    for d in old[1:]:
+        d.mkdir()
+        (d / "x.exr").write_bytes(b"x")
+    fresh, other = tmp_path / ".rcq-fresh123.json", tmp_path / ".rcq-notes.txt"
+    fresh.write_text("{")
+    other.write_text("mine")
+    two_days = time.time() - 2 * 86400
+    for p in old:
+        os.utime(p, (two_days, two_days))
+    with images.atomic_path(str(tmp_path / "a.json"), ".json") as tmp, open(tmp, "w") as fh:
+        fh.write("{}")
+    assert not any(p.exists() for p in old)
+    assert fresh.exists() and other.exists() and (tmp_path / "a.json").exists()
+
+
+def test_an_interrupted_orbit_says_where_its_frames_are_and_how_to_discard_them(tmp_path, monkeypatch, capsys):
+    """``rcq render anatomical.nii --orbit 6 -o turn.gif``, Ctrl-C after 3 frames, then ``rcq render ...
+    --orbit 6 -o spin.gif`` (another name): before, the interrupt said the frames' folder and to rerun, not how
+    to discard them, and the second orbit said nothing of ``.turn.gif.frames/`` (3 frames) left beside it.
+    Now the interrupt adds ``or remove that folder to discard them``, and the second orbit says ``an
+    interrupted orbit's 3 frames (... MB) are in .../.turn.gif.frames: its command (-o .../turn.gif) resumes
+    it; remove that folder to discard them``."""
+    import importlib.util
+
+    import rcq.scan.render as rs
+    from rcq import cli
+
+    anatomical = os.path.join(os.path.dirname(importlib.util.find_spec("nibabel").origin), "tests", "data",
+                              "anatomical.nii")
+    real_turn, calls = rs._turn, []
+
+    def turn(*a, **k):
+        calls.append(1)
+        if len(calls) == 4:
+            raise KeyboardInterrupt
+        return real_turn(*a, **k)
+
+    monkeypatch.setattr(rs, "_turn", turn)
+    assert cli.main(["render", anatomical, "--orbit", "6", "--res", "16", "-o", str(tmp_path / "turn.gif")]) == 130
+    err = capsys.readouterr().err
+    assert "frames stored in" in err and "or remove that folder to discard them" in err, err
+    calls[:] = [0] * 10
+    assert cli.main(["render", anatomical, "--orbit", "2", "--res", "16", "-o", str(tmp_path / "spin.gif")]) == 0
+    out = capsys.readouterr().out
+    assert ("an interrupted orbit's 3 frames (" in out and f"are in {tmp_path / '.turn.gif.frames'}: its command "
+            f"(-o {tmp_path / 'turn.gif'}) resumes it; remove that folder to discard them" in out), out
+    assert "spin.gif.frames" not in out

@@ -60,6 +60,13 @@ def temp_prefix(kind: str = "") -> str:
 
 
 _OWNED = re.compile(r"^\.rcq-(?:[a-z]+-)?(\d+)-([0-9a-f]{6})-")
+#: the names rcq gave its temporary files and folders before they named their process (``tempfile``'s eight
+#: random characters: ``.rcq-k3j9x_2a.exr``, ``.rcq-staged-0qz8h1mw``, an orbit's ``.rcq-orbit-...`` and a
+#: scan's ``rcq-scan-...`` with its volume in the temporary folder): removed once a day old (review39: never
+#: removed, since no process can be told from them; a running rcq of that time renames its files within
+#: seconds, and its folders live as long as one run)
+_UNOWNED = re.compile(r"^(?:\.rcq-(?:staged-|orbit-)?|rcq-scan-)[a-z0-9_]{8}(?:\.[A-Za-z0-9]{1,5})?$")
+UNOWNED_AGE_S = 24 * 3600
 _CLEANED: set = set()  # the folders this process has cleaned (once each)
 
 
@@ -76,8 +83,9 @@ def _alive(pid: int) -> bool:
 def remove_stale(folder: str) -> list[str]:
     """Remove the temporary files and folders rcq left in ``folder`` when its process was killed (review31: a
     sweep killed while writing left its ``.rcq-*.exr`` there for good): those named by :func:`temp_prefix`
-    whose process ran on this machine and no longer runs. Another machine's (a shared folder) and a running
-    process's are left alone. Once per folder per process; returns the names removed."""
+    whose process ran on this machine and no longer runs, and those named the old way (:data:`_UNOWNED`) once
+    a day old. Another machine's (a shared folder) and a running process's are left alone. Once per folder
+    per process; returns the names removed."""
     import shutil
 
     folder = os.path.abspath(folder)
@@ -88,12 +96,20 @@ def remove_stale(folder: str) -> list[str]:
         names = os.listdir(folder)
     except OSError:
         return []
+    import time
+
     host, gone = _host(), []
     for name in names:
-        m = _OWNED.match(name)
-        if not m or m.group(2) != host or int(m.group(1)) == os.getpid() or _alive(int(m.group(1))):
-            continue
         full = os.path.join(folder, name)
+        m = _OWNED.match(name)
+        if m is None and _UNOWNED.match(name):
+            try:
+                if time.time() - os.lstat(full).st_mtime < UNOWNED_AGE_S:
+                    continue
+            except OSError:
+                continue
+        elif not m or m.group(2) != host or int(m.group(1)) == os.getpid() or _alive(int(m.group(1))):
+            continue
         try:
             if os.path.isdir(full) and not os.path.islink(full):
                 shutil.rmtree(full)

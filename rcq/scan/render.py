@@ -264,6 +264,9 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
         kept = store.open(_orbit_key(xml, raycast, s.spp, looks), n, progress)
+        if progress:
+            for line in store.abandoned():
+                progress(line)
         for k in sorted(kept):
             seconds[k] = kept[k]
             if keep_frames:
@@ -310,7 +313,8 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             if interruption(exc) is None:
                 raise
             raise Interrupted(f"{store.count()} of {n} frames stored in {store.folder}; the movie is written once "
-                              "all are done: run the same command again to resume (those stored are kept)") from exc
+                              "all are done: run the same command again to resume (those stored are kept), or "
+                              "remove that folder to discard them") from exc
     store.remove()  # the movie is in place
     return {"frames": n, "seconds": seconds, "output": out, "images": frames, "azimuths": angles,
             "distance": dist, "kept": len(kept)}
@@ -391,6 +395,33 @@ class FrameStore:
 
     def _png(self, k: int) -> str:
         return os.path.join(self.folder, f"frame_{k:05d}.png")
+
+    def abandoned(self) -> list[str]:
+        """A line for each other orbit's store beside this one that no running rcq holds: an interrupted orbit
+        of another movie name, its frames kept for a rerun that may never come (review39: nothing said
+        where they were, nor how to resume or discard them)."""
+        from rcq.io.images import lock_holder
+
+        folder = os.path.dirname(self.folder)
+        lines = []
+        try:
+            names = sorted(os.listdir(folder))
+        except OSError:
+            return lines
+        for name in names:
+            full = os.path.join(folder, name)
+            if (not (name.startswith(".") and name.endswith(".frames")) or full == self.folder
+                    or not os.path.isfile(os.path.join(full, "key.json")) or lock_holder(full)[1] is not None):
+                continue
+            try:
+                pngs = [e for e in os.scandir(full) if e.name.startswith("frame_") and e.name.endswith(".png")]
+                size = sum(e.stat().st_size for e in pngs)
+            except OSError:
+                continue
+            movie = os.path.join(folder, name[1:-len(".frames")])
+            lines.append(f"an interrupted orbit's {len(pngs)} frames ({size / 1e6:.1f} MB) are in {full}: its "
+                         f"command (-o {movie}) resumes it; remove that folder to discard them")
+        return lines
 
     def open(self, key: dict, n: int, progress=None) -> dict:
         """The frames stored for ``key`` ({index: seconds}); a store of another key is emptied first."""
