@@ -195,3 +195,29 @@ def test_an_interrupted_orbit_says_where_its_frames_are_and_how_to_discard_them(
     assert ("an interrupted orbit's 3 frames (" in out and f"are in {tmp_path / '.turn.gif.frames'}: its command "
             f"(-o {tmp_path / 'turn.gif'}) resumes it; remove that folder to discard them" in out), out
     assert "spin.gif.frames" not in out
+
+
+def test_an_interrupted_local_cluster_kills_its_busy_worker_at_once(tmp_path):
+    """``rcq sweep ... --workers 1``, Ctrl-C while the worker renders: before, Dask's Nanny asked the busy
+    worker to stop and waited for 0.8 of its 5 s close timeout before killing it (the command ended 3.7 to
+    4.6 s after Ctrl-C, measured; its task ran on meanwhile). Now the worker is killed at once (SIGKILL; its
+    Nanny told not to start another): the stop takes 0.1 s and the command ends 1.6 to 2.5 s after Ctrl-C
+    (its interpreter's exit, mostly). Here a task that writes a file 2 s after it starts never writes it."""
+    from rcq.analysis import distribute
+
+    started, finished = tmp_path / "started", tmp_path / "finished"
+    task = (f"import pathlib, time\npathlib.Path({str(started)!r}).write_text('')\ntime.sleep(2)\n"
+            f"pathlib.Path({str(finished)!r}).write_text('')")
+    try:
+        with distribute.executor(1) as ex:
+            ex.client.submit(exec, task, pure=False)
+            deadline = time.time() + 60
+            while not started.exists() and time.time() < deadline:
+                time.sleep(0.05)
+            assert started.exists()
+            t0 = time.time()
+            raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        pass
+    time.sleep(max(0.0, t0 + 2.5 - time.time()))
+    assert not finished.exists()

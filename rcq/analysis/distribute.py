@@ -288,9 +288,9 @@ def executor(workers: int | None = None, scheduler: str | None = None, *, thread
 
             stopping = True
             which = "the Dask worker" if workers == 1 else f"the {workers} Dask workers"
-            sys.stderr.write(f"rcq: stopping {which} (a render under way is stopped within about {STOP_S:.0f} s) "
-                             "...\n")
+            sys.stderr.write(f"rcq: stopping {which} (a render under way is cut short) ...\n")
             sys.stderr.flush()
+            _kill_workers(cluster)
         raise
     finally:
         with _sigint_ignored(stopping):  # a second Ctrl-C cut the stop short: 10 s more at exit, measured
@@ -316,9 +316,21 @@ def _sigint_ignored(ignore: bool):
         signal.signal(signal.SIGINT, old)
 
 
-#: how long a local cluster's busy worker takes to stop (Dask's Nanny asks it for 0.8 of its 5 s close
-#: timeout, then kills it); measured 3.6 to 4.9 s after Ctrl-C during a render
-STOP_S = 5.0
+def _kill_workers(cluster) -> None:
+    """SIGKILL a local cluster's worker processes at once (the command was interrupted: their renders are not
+    wanted). Before (review39), Dask's Nanny asked a busy worker to stop for 0.8 of its 5 s close timeout and
+    then killed it all the same: 3.7 to 4.6 s after Ctrl-C, measured. Nothing is lost by not waiting: a
+    worker writes no output (its results come back to this process, which writes them), and Dr.Jit writes a
+    kernel cache entry under a name of its process's and links it into place whole (a killed worker leaves
+    at most its ``*.PID.tmp``, as Dask's own kill did). The cluster's close then joins the dead processes."""
+    import signal
+
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        with contextlib.suppress(Exception):  # a worker that already ended, or a Dask without these attributes
+            nanny.auto_restart = False  # else the Nanny starts another worker, and the close waits for it
+            pid = nanny.process.pid
+            if pid:
+                os.kill(pid, signal.SIGKILL)
 
 
 def dask_setup(worker) -> None:
