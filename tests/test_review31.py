@@ -214,6 +214,8 @@ def test_ctrl_c_in_a_terminal_stops_a_sweep_on_workers_with_rcqs_lines_alone(tmp
                          start_new_session=True)
     try:
         first = p.stdout.readline()
+        while first and not first.startswith("["):  # a slow machine's "checking the 40 combinations ..." first
+            first = p.stdout.readline()
         assert first.startswith("[1/40]"), (first, p.stderr.read() if p.poll() is not None else "")
         os.killpg(p.pid, signal.SIGINT)
         out, err = p.communicate(timeout=120)
