@@ -6,10 +6,11 @@ only: every segment of the box, no skipping, no termination), for the profile's 
 import sys
 
 import numpy as np
+from common import variant_from_argv
 
 import rcq
 
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant(variant_from_argv())
 import mitsuba as mi  # noqa: E402
 
 import rcq.scenes  # noqa: E402

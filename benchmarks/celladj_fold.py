@@ -7,10 +7,11 @@ import statistics
 import time
 
 import numpy as np
+from common import variant_from_argv
 
 import rcq
 
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant(variant_from_argv())
 import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 

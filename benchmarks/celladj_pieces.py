@@ -15,10 +15,11 @@ import time
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from common import variant_from_argv
 
 import rcq
 
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant(variant_from_argv())
 import rcq.renderer as R  # noqa: E402
 import rcq.scenes  # noqa: E402
 from rcq.analysis import fit  # noqa: E402

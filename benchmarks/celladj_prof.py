@@ -10,10 +10,11 @@ import time
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from common import variant_from_argv
 
 import rcq
 
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant(variant_from_argv())
 
 _m = os.environ.get("RMODE")
 if _m:

@@ -8,10 +8,13 @@ import json
 import sys
 import time
 
+from common import variant_from_argv
+
+VARIANT = variant_from_argv()  # taken out of sys.argv first: the checkout stays sys.argv[1]
 sys.path.insert(0, sys.argv[1])
 import rcq  # noqa: E402
 
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant(VARIANT)
 import mitsuba as mi  # noqa: E402
 from density_tomography import run, scene_dict, tutorial_sensors  # noqa: E402
 

@@ -33,7 +33,7 @@ import json
 import time
 
 import numpy as np
-from common import git_rev, machine
+from common import add_variant, git_rev, machine
 
 
 def tutorial_sensors(res: int, count: int = 5):
@@ -172,11 +172,12 @@ def main(argv=None) -> int:
     ap.add_argument("--integrators", default="raycast,prbvolpath")
     ap.add_argument("--json", default="results-density-tomography.json")
     ap.add_argument("--figure", default="density_tomography.png")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     import mitsuba as mi
 
     from rcq.analysis import fit

@@ -31,6 +31,7 @@ import time
 import warnings
 
 import numpy as np
+from common import add_variant
 
 
 def _noop(spec):
@@ -170,10 +171,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results-distributed.json"))
+    add_variant(ap)
     args = ap.parse_args(argv)
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     import importlib.metadata
 
     import dask

@@ -21,7 +21,7 @@ import tempfile
 import time
 
 import numpy as np
-from common import git_rev, machine, save_json
+from common import add_variant, git_rev, machine, save_json
 
 
 def _scene(mi, integrator, env, res, spp, vol):
@@ -47,6 +47,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--seeds", type=int, default=6, help="renders per K for the pixel variance (at least 2)")
     ap.add_argument("--json", default=None)
+    add_variant(ap)
     args = ap.parse_args(argv)
     if args.seeds < 2:
         ap.error("--seeds: a variance needs at least 2 renders per K")
@@ -56,7 +57,7 @@ def main(argv=None) -> int:
     import rcq
     import rcq.scenes
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     vol = rcq.scenes.path("data/absorb.vol")
     folder = tempfile.mkdtemp(prefix="rcq-env-")
     h, w = 16, 32

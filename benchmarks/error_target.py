@@ -20,7 +20,7 @@ import statistics
 import time
 
 import numpy as np
-from common import git_rev, machine, save_json, volume_scene
+from common import add_variant, git_rev, machine, save_json, volume_scene
 
 LSB = 1.0 / 255.0
 
@@ -143,12 +143,13 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", default="demo,mni,ct")
     ap.add_argument("--json", default="results-error-target.json")
     ap.add_argument("--png", default="error_target.png")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
 
     targets = [float(t) for t in args.targets.split(",")]
     rows, curves = [], {}

@@ -14,13 +14,13 @@ import os
 import subprocess
 import sys
 
-from common import save_rows
+from common import add_variant, save_rows
 
 CHILD = r"""
 import resource, time
 import numpy as np
 import rcq, drjit as dr, mitsuba as mi
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant({variant!r})
 from common import BENCH_TF, sphere_density, volume_scene
 data = sphere_density({n})
 data += 0.05 * np.random.default_rng(0).standard_normal(data.shape, dtype=np.float32)
@@ -38,12 +38,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=512)
     ap.add_argument("--json", default="results-error-target-setup.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
     here = os.path.dirname(os.path.abspath(__file__))
     rows = []
     for target in (0.0, 1e-3):
-        out = subprocess.run([sys.executable, "-c", CHILD.format(n=args.n, target=target)], capture_output=True,
-                             text=True, timeout=1200, cwd=here)
+        out = subprocess.run([sys.executable, "-c", CHILD.format(n=args.n, target=target, variant=args.variant)],
+                             capture_output=True, text=True, timeout=1200, cwd=here)
         if out.returncode != 0:
             print(target, "FAILED", out.stderr[-500:])
             continue

@@ -20,7 +20,7 @@ import json
 import statistics
 import time
 
-from common import BENCH_TF, git_rev, machine, volume_scene
+from common import BENCH_TF, add_variant, git_rev, machine, volume_scene
 
 MODES = {"longest": {}, "per-sample": {"per_sample": True}, "lazy": {"every_gap": True},
          "2 longest": {"gap_count": 2}, "3 longest": {"gap_count": 3}, "4 longest": {"gap_count": 4}}
@@ -35,6 +35,7 @@ def main(argv=None) -> int:
     ap.add_argument("--modes", default=DEFAULT_MODES, help="comma-separated modes (the first is the baseline): "
                     + ", ".join(MODES))
     ap.add_argument("--only", default="", help="comma-separated scene names to run (default: all)")
+    add_variant(ap)
     args = ap.parse_args(argv)
     modes = [m.strip() for m in args.modes.split(",")]
     if modes[0] != "longest" or any(m not in MODES for m in modes):
@@ -46,7 +47,7 @@ def main(argv=None) -> int:
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
 
     import rcq.scenes
     from rcq.io.scene import load_scene

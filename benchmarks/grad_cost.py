@@ -20,7 +20,7 @@ import argparse
 import statistics
 import time
 
-from common import BENCH_TF, git_rev, machine, save_json, sphere_density, volume_scene
+from common import BENCH_TF, add_variant, git_rev, machine, save_json, sphere_density, volume_scene
 
 
 def main(argv=None) -> int:
@@ -30,6 +30,7 @@ def main(argv=None) -> int:
     ap.add_argument("--f", type=float, default=2.0)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--json", default="results-grad-cost.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import drjit as dr
@@ -38,7 +39,7 @@ def main(argv=None) -> int:
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     data = sphere_density(args.n)
     configs = {
         "physical": ({"type": "raycast", "samples_per_voxel": args.f}, ("sigma_t.data",), 0.05),

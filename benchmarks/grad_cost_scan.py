@@ -21,7 +21,7 @@ import argparse
 import statistics
 import time
 
-from common import gradient_timers, save_rows
+from common import add_variant, gradient_timers, save_rows
 
 
 def cases(res: int):
@@ -74,11 +74,12 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", default="results-grad-cost-scan.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     rows = []
     for name, make, keys_of in cases(args.res):
         r = measure(make, keys_of, args.repeats)

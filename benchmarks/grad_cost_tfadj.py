@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 
-from common import save_rows, switch_gradients
+from common import add_variant, save_rows, switch_gradients
 from grad_cost_scan import cases as scan_cases
 
 
@@ -63,11 +63,12 @@ def switched_main(argv, doc: str, cases_of, switch, names, labels, default_json:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--only", default="", help="measure only the cases whose name contains this")
     ap.add_argument("--json", default=default_json)
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     rows = []
     for name, make, keys_of in cases_of(args.res):
         if args.only not in name:

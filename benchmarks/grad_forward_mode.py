@@ -18,7 +18,7 @@ import argparse
 import statistics
 import time
 
-from common import gradient_timers, save_rows
+from common import add_variant, gradient_timers, save_rows
 
 
 def forward_mode(scene, keys, mode, seed: int = 1):
@@ -53,12 +53,13 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", default="results-grad-forward-mode.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
     import numpy as np
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     from grad_cost_scan import cases
 
     rows = []

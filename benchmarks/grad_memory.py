@@ -27,13 +27,13 @@ import subprocess
 import sys
 import time
 
-from common import git_rev, machine
+from common import DEFAULT_VARIANT, add_variant, git_rev, machine
 
 CHILD = r"""
 import resource, sys
 import numpy as np
 import rcq, drjit as dr, mitsuba as mi
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant({variant!r})
 from common import sphere_density, volume_scene
 from common import BENCH_TF
 tf = {{"tf": "linear", "tf_points": BENCH_TF}} if {what!r} == "tf" else {{}}
@@ -70,10 +70,10 @@ print(before, peak, sum(float(np.abs(np.array(x)).sum()) for x in g))
 """
 
 
-def run(mode: str, f: float, what: str = "data") -> dict:
+def run(mode: str, f: float, what: str = "data", variant: str = DEFAULT_VARIANT) -> dict:
     t = time.perf_counter()
-    out = subprocess.run([sys.executable, "-c", CHILD.format(f=f, mode=mode, what=what)], capture_output=True,
-                         text=True,
+    out = subprocess.run([sys.executable, "-c", CHILD.format(f=f, mode=mode, what=what, variant=variant)],
+                         capture_output=True, text=True,
                          cwd=__file__.rsplit("/", 1)[0], timeout=1800)
     if out.returncode != 0:
         return {"mode": mode, "f": f, "error": out.stderr.strip().splitlines()[-1][:300]}
@@ -90,13 +90,14 @@ def main(argv=None) -> int:
                     help="the gradient's parameter: the grid's data (physical mode) or the TF's colours and "
                          "opacities (post-classified: the explicit adjoint, in one pass; replay only)")
     ap.add_argument("--json", default=None)
+    add_variant(ap)
     args = ap.parse_args(argv)
     rows = []
     for f in (float(x) for x in args.fs.split(",")):
         for mode in ("replay", "naive"):
             if mode == "naive" and (f > args.naive_max or args.what == "tf"):
                 continue
-            row = run(mode, f, args.what)
+            row = run(mode, f, args.what, args.variant)
             rows.append(row)
             print(json.dumps(row), flush=True)
     if args.json:

@@ -15,7 +15,7 @@ import statistics
 import time
 
 import numpy as np
-from common import git_rev, gradient_timers, machine, save_json
+from common import add_variant, git_rev, gradient_timers, machine, save_json
 
 
 def main(argv=None) -> int:
@@ -23,11 +23,12 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", default=None)
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     import rcq.scenes
     from rcq.analysis import fit
     from rcq.io.scene import load_scene

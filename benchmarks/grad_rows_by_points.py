@@ -17,7 +17,7 @@ import argparse
 import statistics
 import time
 
-from common import gradient_timers, save_rows
+from common import add_variant, gradient_timers, save_rows
 
 
 def main(argv=None) -> int:
@@ -26,11 +26,12 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--ks", default="7,16,32,48,64,128,256")
     ap.add_argument("--json", default="results-rows-by-points.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     import rcq.scenes
     from rcq.analysis import fit
     from rcq.io.scene import load_scene

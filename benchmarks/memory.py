@@ -14,14 +14,14 @@ import argparse
 import subprocess
 import sys
 
-from common import save_rows
+from common import add_variant, save_rows
 
 ORDERS = ("post", "pre", "preintegrated")
 
 CHILD = r"""
 import resource, sys, time
 import rcq, drjit as dr, mitsuba as mi
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant({variant!r})
 from common import BENCH_TF, sphere_density, volume_scene
 data = sphere_density({n})
 integ = {{"type": "raycast", "samples_per_voxel": 1.0, "tf": "linear", "tf_points": BENCH_TF,
@@ -40,6 +40,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=512)
     ap.add_argument("--json", default="results-memory.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
     import os
 
@@ -47,7 +48,7 @@ def main(argv=None) -> int:
     rows = []
     for order in ORDERS:
         for fmt in ("float32", "float16", "uint8"):
-            code = CHILD.format(n=args.n, order=order, fmt=fmt)
+            code = CHILD.format(n=args.n, order=order, fmt=fmt, variant=args.variant)
             # run in benchmarks/, whose common.py the child imports (python -c puts its cwd first on sys.path)
             out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1200, cwd=here)
             if out.returncode != 0:

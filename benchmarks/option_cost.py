@@ -15,7 +15,7 @@ import json
 import statistics
 import time
 
-from common import BENCH_TF, git_rev, machine, sphere_density, volume_scene
+from common import BENCH_TF, add_variant, git_rev, machine, sphere_density, volume_scene
 
 VARIANTS = {
     "float front-to-back (baseline)": {},
@@ -36,6 +36,7 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=512)
     ap.add_argument("--frames", type=int, default=4)
     ap.add_argument("--json", default=None)
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import drjit as dr
@@ -43,7 +44,7 @@ def main(argv=None) -> int:
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     data = sphere_density(args.n)
     base = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF}
     scenes = {}

@@ -28,7 +28,7 @@ import json
 import os
 
 import numpy as np
-from common import git_rev, machine, save_json
+from common import add_variant, git_rev, machine, save_json
 
 LSB = 1.0 / 255.0
 
@@ -75,10 +75,11 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=128)
     ap.add_argument("--uniform", default="results-error-target-s8.json")
     ap.add_argument("--json", default="results-per-block-steps.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     from error_target import scenes
 
     from rcq.march.adaptive import F_MAX

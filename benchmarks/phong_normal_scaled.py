@@ -11,10 +11,11 @@ import json
 import time
 
 import numpy as np
+from common import add_variant, variant_from_argv
 
 import rcq
 
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant(variant_from_argv(strip=False))
 import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 
@@ -44,6 +45,7 @@ def main():
     ap.add_argument("--reps", type=int, default=12)
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--json")
+    add_variant(ap)  # read at import by variant_from_argv; listed here for --help
     a = ap.parse_args()
     new_factors = shade.blinn_phong_factors
     scene = mi.load_file(rcq.scenes.path("demo.xml"), res=str(a.res), spp="1")

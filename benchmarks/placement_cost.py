@@ -17,12 +17,12 @@ import json
 import subprocess
 import sys
 
-from common import git_rev, machine
+from common import add_variant, git_rev, machine
 
 CHILD = r"""
 import time
 import rcq, drjit as dr, mitsuba as mi, numpy as np
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant({variant!r})
 from rcq.volume.placement import grid_to_local
 
 def rss(field):
@@ -57,13 +57,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, nargs="+", default=[256, 512])
     ap.add_argument("--json", default="results-placement.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
     import os
 
     here = os.path.dirname(os.path.abspath(__file__))
     rows = []
     for n in args.n:
-        out = subprocess.run([sys.executable, "-c", CHILD.format(n=n)],
+        out = subprocess.run([sys.executable, "-c", CHILD.format(n=n, variant=args.variant)],
                              capture_output=True, text=True, check=True).stdout.split()
         first, second, loaded, peak, err = (float(x) for x in out[-5:])
         row = {"n": n, "seconds_first": first, "seconds_cached": second, "loaded_bytes": loaded,

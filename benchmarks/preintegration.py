@@ -19,7 +19,7 @@ import argparse
 import json
 import time
 
-from common import git_rev, machine
+from common import add_variant, git_rev, machine
 
 RATES = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 
@@ -29,6 +29,7 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=96)
     ap.add_argument("--json", default="results-preintegration.json")
     ap.add_argument("--png", default="preintegration_error.png")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import numpy as np
@@ -36,7 +37,7 @@ def main(argv=None) -> int:
     import rcq
     import rcq.scenes
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     from rcq.analysis.plots import _plt
     from rcq.io.scene import load_scene, render
     from rcq.optics.transfer import LinearTF, WindowTF

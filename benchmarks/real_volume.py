@@ -14,7 +14,7 @@ import json
 import statistics
 import time
 
-from common import git_rev, machine
+from common import add_variant, git_rev, machine
 
 
 def main(argv=None) -> int:
@@ -22,13 +22,14 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=512)
     ap.add_argument("--frames", type=int, default=3)
     ap.add_argument("--json", default="results-real-volume.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import drjit as dr
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     import rcq.scenes
     from rcq.io.scene import load_scene, render
 

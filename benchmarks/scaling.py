@@ -14,7 +14,7 @@ import json
 import statistics
 import time
 
-from common import BENCH_TF, git_rev, machine, sphere_density, volume_scene
+from common import BENCH_TF, add_variant, git_rev, machine, sphere_density, volume_scene
 
 
 def main(argv=None) -> int:
@@ -25,6 +25,7 @@ def main(argv=None) -> int:
                     help="only the empty-space rows: per-sample jumps against the walk's longest gap alone, "
                          "the spheres, the demo and the MNI scan")
     ap.add_argument("--res", type=int, default=512, help="film size of the --gaps-only rows")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import drjit as dr
@@ -33,7 +34,7 @@ def main(argv=None) -> int:
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
 
     from rcq.march.skip import Skipper
 

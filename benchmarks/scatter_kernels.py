@@ -28,7 +28,7 @@ import subprocess
 import sys
 import tempfile
 
-from common import ROOT, git_rev, machine, save_json
+from common import ROOT, add_variant, git_rev, machine, save_json
 from volumes import _snapshot
 
 CASES = ("box, lights", "box, lights + environment", "sphere, lights + environment", "box, gradient")
@@ -59,13 +59,13 @@ def _scene(shape: str, env: bool):
     return mi.load_dict(d)
 
 
-def _worker() -> int:
+def _worker(variant: str) -> int:
     import drjit as dr
     import mitsuba as mi
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(variant)
     out = {"rcq": rcq.__file__}
     for case in CASES:
         scene = _scene("sphere" if case.startswith("sphere") else "cube", "environment" in case or "gradient" in case)
@@ -93,7 +93,7 @@ def _worker() -> int:
     return 0
 
 
-def _cost(rounds: int) -> dict:
+def _cost(rounds: int, variant: str) -> dict:
     import dataclasses
     import time
 
@@ -103,7 +103,7 @@ def _cost(rounds: int) -> dict:
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(variant)
     from rcq.march import scatter
 
     T = mi.ScalarTransform4f
@@ -168,11 +168,12 @@ def main(argv=None) -> int:
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--cost", action="store_true", help="time the several volumes' walk instead")
     ap.add_argument("--rounds", type=int, default=5)
+    add_variant(ap)
     args = ap.parse_args(argv)
     if args.worker:
-        return _worker()
+        return _worker(args.variant)
     if args.cost:
-        res = _cost(args.rounds)
+        res = _cost(args.rounds, args.variant)
         print(json.dumps(res, indent=1))
         if args.json:
             save_json(args.json, {"machine": machine(), "rev": git_rev(), **res})
@@ -183,7 +184,8 @@ def main(argv=None) -> int:
     res = {}
     for name, path in trees.items():
         env = dict(os.environ, PYTHONPATH=path)
-        text = subprocess.run([sys.executable, os.path.abspath(__file__), "--worker"], env=env, capture_output=True,
+        text = subprocess.run([sys.executable, os.path.abspath(__file__), "--worker",
+                               "--variant", args.variant], env=env, capture_output=True,
                               text=True, check=True).stdout
         res[name] = json.loads(text.split("RESULT ", 1)[1])
         assert res[name]["rcq"].startswith(path), res[name]["rcq"]

@@ -16,7 +16,7 @@ import argparse
 import statistics
 import time
 
-from common import git_rev, machine, save_json
+from common import add_variant, git_rev, machine, save_json
 
 
 def main(argv=None) -> int:
@@ -25,6 +25,7 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--json", default=None)
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import drjit as dr
@@ -34,7 +35,7 @@ def main(argv=None) -> int:
     import rcq.scenes
     from rcq.march import scatter
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     T = mi.ScalarTransform4f
 
     def scene():

@@ -15,7 +15,7 @@ import os
 import statistics
 import tempfile
 
-from common import BENCH_TF, git_rev, machine, save_json, sphere_density, volume_scene
+from common import BENCH_TF, add_variant, git_rev, machine, save_json, sphere_density, volume_scene
 
 
 def main(argv=None) -> int:
@@ -24,6 +24,7 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=512)
     ap.add_argument("--frames", type=int, default=4)
     ap.add_argument("--json", default=None)
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import drjit as dr
@@ -32,7 +33,7 @@ def main(argv=None) -> int:
     import rcq
     from rcq.scenes import generate
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     data = sphere_density(args.n)
     integ = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF}
     folder = tempfile.mkdtemp(prefix="rcq-shapes-")

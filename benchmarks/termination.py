@@ -17,7 +17,7 @@ import argparse
 import statistics
 import time
 
-from common import BENCH_TF, git_rev, machine, save_json, sphere_density, volume_scene
+from common import BENCH_TF, add_variant, git_rev, machine, save_json, sphere_density, volume_scene
 
 THRESHOLDS = (0.0, 1e-4, 1e-3, 3e-3, 255 / 32767, 1e-2, 3e-2)
 
@@ -26,6 +26,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--json", default="results-termination.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import drjit as dr
@@ -34,7 +35,7 @@ def main(argv=None) -> int:
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     data = sphere_density(256)
     scenes = {}
     for thr in THRESHOLDS:

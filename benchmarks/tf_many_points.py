@@ -18,7 +18,7 @@ import statistics
 import time
 
 import numpy as np
-from common import gradient_timers, save_rows
+from common import add_variant, gradient_timers, save_rows
 
 
 def measure(res: int, K: int, repeats: int) -> dict:
@@ -75,11 +75,12 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, nargs="+", default=[8, 16, 32, 64, 256])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", default="results-tf-many-points.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     rows = []
     for K in args.points:
         r = measure(args.res, K, args.repeats)

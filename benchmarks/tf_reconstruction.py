@@ -27,7 +27,7 @@ import json
 import time
 
 import numpy as np
-from common import git_rev, machine
+from common import add_variant, git_rev, machine
 
 
 def main(argv=None) -> int:
@@ -42,11 +42,12 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-every", type=int, default=10)
     ap.add_argument("--json", default="results-tf-reconstruction.json")
     ap.add_argument("--figure", default="tf_reconstruction.png")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     import mitsuba as mi
 
     import rcq.scenes

@@ -16,7 +16,7 @@ import statistics
 import time
 
 import numpy as np
-from common import save_rows
+from common import add_variant, save_rows
 
 
 def main(argv=None) -> int:
@@ -24,10 +24,11 @@ def main(argv=None) -> int:
     ap.add_argument("--entries", type=int, nargs="+", default=[7, 16, 32, 64, 128, 256])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--json", default="results-tf-segment-search.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     import drjit as dr
     import mitsuba as mi
 

@@ -18,7 +18,7 @@ import statistics
 import time
 
 import numpy as np
-from common import git_rev, machine
+from common import add_variant, git_rev, machine
 
 
 def main(argv=None) -> int:
@@ -29,11 +29,12 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--shading", default="phong", choices=("none", "phong"))
     ap.add_argument("--json", default="results-tfadj-iteration.json")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     import rcq.scenes
     from rcq.analysis import fit
     from rcq.io.scene import load_scene

@@ -27,7 +27,7 @@ import subprocess
 import sys
 import tempfile
 
-from common import BENCH_TF, ROOT, git_rev, machine, save_json, sphere_density, volume_scene
+from common import BENCH_TF, ROOT, add_variant, git_rev, machine, save_json, sphere_density, volume_scene
 
 
 def _snapshot(tree: str, into: str) -> str:
@@ -69,7 +69,7 @@ def _worker(args) -> int:
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     data = sphere_density(args.n)
     integ = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF}
     scenes = {"one": mi.load_dict(volume_scene(data, res=args.res, integrator=dict(integ)))}
@@ -107,6 +107,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--json", default=None)
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    add_variant(ap)
     args = ap.parse_args(argv)
     if args.worker:
         return _worker(args)
@@ -122,7 +123,7 @@ def main(argv=None) -> int:
         for name, path in trees.items():
             env = dict(os.environ, PYTHONPATH=path)
             cmd = [sys.executable, here, "--worker", "both" if name == "new" else "one", "--n", str(args.n),
-                   "--res", str(args.res), "--frames", str(args.frames)]
+                   "--res", str(args.res), "--frames", str(args.frames), "--variant", args.variant]
             text = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
             res = json.loads(text.split("RESULT ", 1)[1])
             assert res["rcq"].startswith(path), res["rcq"]  # the snapshot, not the editable install

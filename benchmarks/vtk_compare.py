@@ -43,7 +43,7 @@ import statistics
 import sys
 import time
 
-from common import BENCH_TF, git_rev, machine, save_json, sphere_density, volume_scene
+from common import BENCH_TF, add_variant, git_rev, machine, save_json, sphere_density, volume_scene
 
 CAMERA = dict(origin=(2.2, 1.6, 3.4), target=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), fov=32.0)
 
@@ -184,6 +184,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-reference", action="store_true", help="time only (the float64 reference takes minutes)")
     ap.add_argument("--save", default=None, help="write the three images (.npy) into this folder")
     ap.add_argument("--json", default=None, help="write the results here")
+    add_variant(ap)
     args = ap.parse_args(argv)
 
     import drjit as dr
@@ -192,7 +193,7 @@ def main(argv=None) -> int:
 
     import rcq
 
-    rcq.set_variant("llvm_ad_rgb")
+    rcq.set_variant(args.variant)
     data = sphere_density(args.n)
     vtk_render, vtk_read, vtk_version = vtk_renderer(data, args.res, args.shading, args.threads)
     scene = rcq_scene(data, args.res, args.shading, 2.0)
