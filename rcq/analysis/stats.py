@@ -16,6 +16,11 @@ hypothesis that both have the same expectation. Three tests, each at level
 * **sum of squares**: :math:`\sum t^2` against its null mean and variance
   (each :math:`t^2 \sim F(1, \nu)`), a normal approximation over many
   pixels (a broad, small bias that no single pixel shows);
+* **regions**: each tile of 2x2, 4x4 and 8x8 grids over the image (:data:`REGION_GRIDS`, 84 tiles), its
+  summed difference over the square root of its summed per-pixel standard errors squared (pixels are
+  independent: each sample lands in one pixel), against Student's t with the Satterthwaite degrees of
+  freedom of that sum, Šidák-corrected for the tiles (a bias in part of the image: a tile of P pixels
+  sees a bias :math:`\sqrt{P}` times better than one pixel does, with the sign kept);
 * **image mean**: the mean over the image of each batch, a t-test on those
   (a global bias).
 
@@ -29,7 +34,24 @@ with albedo 0 returns ``L_env`` or 0 per sample) shows a sample variance of 0
 in a pixel where the rare outcome never happened, although its true variance
 is not 0; t would then be unbounded. ``floor`` is the smallest step one
 sample can make in the reference's mean (e.g. ``L_max / total spp``); its
-square is added to every standard error squared.
+square is every standard error squared's least value, :math:`se^2 = \max(\hat v, f^2)`.
+
+**The floor as a least value, not added** (review42). It was added, :math:`\hat v + f^2`: on scattering
+scenes the sample bound (albedo, phase maximum, the lights) is loose, and :math:`f^2` came to 15 % of each
+pixel's :math:`\hat v` at compare's 8 x 256 spp and about 60 % at --quick's 6 x 64 (scatter.xml), shrinking
+every t: a 2 % bias on a quarter of the image passed the per-pixel and sum-of-squares tests in every group.
+With the maximum, :math:`se^2 \ge \hat v` still, so :math:`|t| \le` Welch's and the tests stay
+conservative (below), and a pixel whose spread is known (:math:`\hat v \ge f^2`) gets Welch's t exactly.
+The **sum of t²** is taken over those pixels alone: under the null (normal batch means, :math:`\Delta`
+independent of :math:`\hat v`), :math:`E[t^2 \mid \hat v \ge f^2] = E[\sigma^2 Z^2] E[1/\hat v \mid \hat v
+\ge f^2] \le E[F(1,\nu)]`: conditioning on a large :math:`\hat v` only shrinks t², so its F(1, ν) null
+stays an upper bound; a floored pixel, whose :math:`t^2 = \Delta^2/f^2` sits far below F(1, ν), counted
+its null mean and no t² worth it (Σt² was about 60 % of its null mean on unbiased groups). Measured on
+scatter.xml at 32x32 (200 groups, 8 x 256 spp volpath and 4 x 32 raycast from 96 and 32 batches;
+raycast's top-left quarter of the medium made 1 % / 2 % bright): groups failed 3.5 % / 6 % / 43.5 %
+before (all by the image mean), 4.5 % / 34 % / 100 % now (the regions' own false alarms 0.5 %; the
+image mean's 3 % at no bias is as before). At --quick's 6 x 64 spp the 2 % one fails 9.5 % (3 % before):
+volpath's noise there (9 % of a pixel) is too large for any of the tests.
 
 **Degrees of freedom with a floor.** The Welch-Satterthwaite degrees of freedom are those of the *estimated*
 part :math:`\hat v = s_a^2/B_a + s_b^2/B_b` alone,
@@ -47,6 +69,7 @@ drawn from 120 volpath and 40 raycast batches): the per-pixel test failed 17.5 %
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -62,6 +85,8 @@ class Agreement:
     max_abs_t: float
     pixels: int
     alpha: float
+    p_region: float = 1.0  # Šidák-corrected min p over the tiles of REGION_GRIDS
+
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -70,7 +95,8 @@ class Agreement:
         verdict = "agree" if self.passed else "DISAGREE"
         return (
             f"{verdict}: p(pixel, Sidak)={self.p_pixel:.3g}, p(sum t^2)={self.p_sumsq:.3g}, "
-            f"p(image mean)={self.p_mean:.3g}, max|t|={self.max_abs_t:.2f} over {self.pixels} values "
+            f"p(regions, Sidak)={self.p_region:.3g}, p(image mean)={self.p_mean:.3g}, "
+            f"max|t|={self.max_abs_t:.2f} over {self.pixels} values "
             f"(level {self.alpha})"
         )
 
@@ -82,14 +108,47 @@ def welch_t(a: np.ndarray, b: np.ndarray, floor: float = 0.0):
     na, nb = a.shape[0], b.shape[0]
     va = a.var(axis=0, ddof=1) / na
     vb = b.var(axis=0, ddof=1) / nb
-    se2 = va + vb + floor**2
-    diff = a.mean(axis=0) - b.mean(axis=0)
     est = va + vb  # the estimated part of se2: the floor is a constant, known, and brings no degrees of freedom
+    se2 = np.maximum(est, floor**2)  # the floor as a least value, not added (see the module docstring)
+    diff = a.mean(axis=0) - b.mean(axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = diff / np.sqrt(se2)
         dof = np.maximum(est**2 / (va**2 / (na - 1) + vb**2 / (nb - 1)), min(na, nb) - 1)
     dof = np.where(est > 0, dof, min(na, nb) - 1)
     return t, dof, diff, se2
+
+
+#: The region test's tilings: the image cut into n x n tiles for each n (84 tiles)
+REGION_GRIDS = (2, 4, 8)
+
+
+def region_test(diff: np.ndarray, se2: np.ndarray, dof: np.ndarray, use: np.ndarray) -> float:
+    """The region test's p-value: for each tile of :data:`REGION_GRIDS` over the (H, W) image, the tile's
+    summed difference over its pixels in ``use`` against the summed per-pixel variances (pixels are
+    independent: each sample lands in one pixel), :math:`z = \\sum \\Delta_i / \\sqrt{\\sum se_i^2}`,
+    referred to Student's t with the Satterthwaite degrees of freedom of that sum; the smallest two-sided
+    p over all tiles, Šidák-corrected for their number (conservative: the tiles of the grids nest)."""
+    H, W = diff.shape[-2:]
+    d = np.where(use, diff, 0.0)
+    v = np.where(use, se2, 0.0)
+    nu = np.clip(np.where(use, dof, 1.0), 1.0, 1e6)
+    w = np.where(use, v * v / nu, 0.0)  # Satterthwaite: (sum v)^2 / sum (v^2 / nu)
+    ps = []
+    for n in REGION_GRIDS:
+        ys = np.array_split(np.arange(H), min(n, H))
+        xs = np.array_split(np.arange(W), min(n, W))
+        for yy in ys:
+            for xx in xs:
+                sl = np.ix_(yy, xx)
+                V = float(v[sl].sum())
+                if V <= 0:
+                    continue
+                ps.append(2.0 * stats.t.sf(abs(float(d[sl].sum())) / math.sqrt(V),
+                                           max(V * V / max(float(w[sl].sum()), 1e-300), 1.0)))
+    if not ps:
+        return 1.0
+    p_min = min(ps)
+    return float(-np.expm1(len(ps) * np.log1p(-p_min))) if p_min < 1 else 1.0
 
 
 def agreement(
@@ -116,23 +175,29 @@ def agreement(
     n = int(use.sum())
     t_img = np.where(use, t, 0.0)
     if n == 0:
-        return Agreement(not mismatch_exact, 1.0, 1.0, 1.0, 0.0, 0, alpha), t_img
+        return Agreement(not mismatch_exact, 1.0, 1.0, 1.0, 0.0, 0, alpha, 1.0), t_img
     tt, nu = t[use], np.clip(dof[use], 1.0, 1e6)
     p = 2.0 * stats.t.sf(np.abs(tt), nu)
     p_min = float(p.min())
     p_pixel = float(-np.expm1(n * np.log1p(-p_min))) if p_min < 1 else 1.0
-    # sum of t^2: E[F(1,nu)] = nu/(nu-2), Var = 2 nu^2 (nu-1) / ((nu-2)^2 (nu-4)).
-    nu_c = np.maximum(nu, 4.5)
-    mean = nu_c / (nu_c - 2)
-    var = 2 * nu_c**2 * (nu_c - 1) / ((nu_c - 2) ** 2 * (nu_c - 4))
-    z = (np.sum(tt**2) - mean.sum()) / np.sqrt(var.sum())
-    p_sumsq = float(stats.norm.sf(z))
+    # sum of t^2 over the pixels the floor does not bind (their t is Welch's; see the module docstring):
+    # E[F(1,nu)] = nu/(nu-2), Var = 2 nu^2 (nu-1) / ((nu-2)^2 (nu-4)).
+    free = se2[use] > floor**2
+    if free.any():
+        nu_c = np.maximum(nu[free], 4.5)
+        mean = nu_c / (nu_c - 2)
+        var = 2 * nu_c**2 * (nu_c - 1) / ((nu_c - 2) ** 2 * (nu_c - 4))
+        z = (np.sum(tt[free] ** 2) - mean.sum()) / np.sqrt(var.sum())
+        p_sumsq = float(stats.norm.sf(z))
+    else:
+        p_sumsq = 1.0
+    p_region = region_test(diff, se2, dof, use)
     ma = np.asarray(a, dtype=np.float64).reshape(a.shape[0], -1).mean(axis=1)
     mb = np.asarray(b, dtype=np.float64).reshape(b.shape[0], -1).mean(axis=1)
     tm, dofm, _, se2m = welch_t(ma, mb)
     p_mean = 1.0 if se2m == 0 else float(2.0 * stats.t.sf(abs(float(tm)), max(float(dofm), 1.0)))
-    passed = (not mismatch_exact) and min(p_pixel, p_sumsq, p_mean) > alpha
+    passed = (not mismatch_exact) and min(p_pixel, p_sumsq, p_mean, p_region) > alpha
     return (
-        Agreement(passed, p_pixel, p_sumsq, p_mean, float(np.abs(tt).max()), n, alpha),
+        Agreement(passed, p_pixel, p_sumsq, p_mean, float(np.abs(tt).max()), n, alpha, p_region),
         t_img,
     )
