@@ -111,3 +111,35 @@ def test_agreement_sees_a_bias_in_a_quarter_of_the_image():
     print("region test false alarms in 100 unbiased groups:", fails)
     assert fails <= 4, fails  # 1 % nominal: 1 expected; 4 or more has probability 1.8 % at the level
 
+
+
+def test_compare_on_an_xyz_film_measures_in_srgb(tmp_path, monkeypatch):
+    """``rcq compare`` on a scene whose film has ``pixel_format="xyz"``: the report's RMSE, PSNR and max error
+    were in CIE XYZ and FLIP read the X, Y, Z as sRGB R, G, B. On this 8x8 cube (--quick) the volpath rows
+    differed from the same scene's on an rgb film: RMSE 0.1733 / 0.0639 / 0.0312 against 0.1708 / 0.0630 /
+    0.0308 at 4 / 16 / 64 spp, FLIP 0.266 / 0.117 / 0.071 against 0.261 / 0.109 / 0.066 (a grey sky; a
+    coloured one differs more). Now each render is converted to linear sRGB first (as ``rcq render`` and
+    ``rcq sweep`` show an xyz film), the report says so (``colour_space``), and every number equals the rgb
+    film's. (Short sweeps and one warm render per row here: the numbers, not the timings, are tested.)"""
+    import rcq.analysis.sweep as sweep
+    from rcq.analysis import compare
+    from tests.conftest import homogeneous_cube_xml
+
+    monkeypatch.setattr(sweep, "WARM_SECONDS", 0.0)
+    monkeypatch.setattr(sweep, "WARM_MAX", 1)
+    monkeypatch.setattr(compare, "F_SWEEP", (1.0, 2.0))
+    monkeypatch.setattr(compare, "SPP_SWEEP", (4, 16))
+    res = {}
+    for fmt in ("rgb", "xyz"):
+        xml = homogeneous_cube_xml(tmp_path / f"{fmt}.xml", film=f'<string name="pixel_format" value="{fmt}"/>')
+        lines = []
+        res[fmt] = compare.run_compare(xml, str(tmp_path / fmt), res=8, quick=True, progress=lines.append)
+        if fmt == "xyz":
+            assert any("linear sRGB (the film's CIE XYZ converted)" in line for line in lines)
+    assert res["xyz"]["colour_space"] == "linear sRGB (the film's CIE XYZ converted)"
+    assert res["rgb"]["colour_space"] == "linear sRGB"
+    assert [r["setting"] for r in res["xyz"]["rows"]] == ["f=1", "f=2", "spp=4", "spp=16"]
+    for a, b in zip(res["rgb"]["rows"], res["xyz"]["rows"], strict=True):
+        for k in ("rmse", "max_abs", "mean_abs", "flip"):
+            assert np.isclose(a[k], b[k], rtol=2e-3, atol=1e-6), (a["setting"], k, a[k], b[k])
+    assert np.isclose(res["rgb"]["agreement"]["p_mean"], res["xyz"]["agreement"]["p_mean"], rtol=1e-2, atol=1e-4)

@@ -108,6 +108,29 @@ def sample_bound(scene, grid) -> float:
     return max(bound, 1e-6)
 
 
+def film_srgb(scene):
+    """The conversion of the scene's renders to what compare measures: an ``xyz`` film's X, Y, Z
+    (``pixel_format="xyz"``) as linear sRGB R, G, B (Mitsuba's ``srgb_to_xyz`` inverted, further channels kept),
+    as ``rcq render`` and ``rcq sweep`` show them; other films as they are. (Before, compare took an xyz film's
+    X, Y, Z for R, G, B: its errors were in XYZ and FLIP read them as sRGB.)"""
+    if not io.is_xyz_film(scene.sensors()[0].film()):
+        return lambda img: img
+
+    def to_rgb(img):
+        arr = np.asarray(img, np.float64)
+        return np.concatenate([arr[..., :3] @ io.XYZ_TO_SRGB.T, arr[..., 3:]], axis=-1)
+
+    return to_rgb
+
+
+def colour_space(scene) -> str:
+    """What compare's numbers are in (the report's ``colour_space``)."""
+    film = scene.sensors()[0].film()
+    if io.is_xyz_film(film):
+        return "linear sRGB (the film's CIE XYZ converted)"
+    return "luminance (Y)" if "pixel_format = luminance" in str(film) else "linear sRGB"
+
+
 def metrics(img: np.ndarray, ref: np.ndarray) -> dict:
     """Errors of ``img`` against ``ref`` over their colour channels (:func:`rcq.io.images.colour`: R, G, B,
     or Y of a luminance film; a film's alpha, 1 in both wherever a ray was traced, left out); PSNR with the
@@ -290,6 +313,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           "weights, rcq in float32; add <boolean name=\"accel\" value=\"false\"/> to each for a "
                           "float32 reference", stacklevel=3)
     _check_comparable(scene)
+    to_rgb = film_srgb(scene)  # an xyz film's X, Y, Z as linear sRGB: every number and FLIP below in sRGB
     # the agreement checks the scene's own raycast (its XML options; f = 16 and no early termination where
     # it sets neither), with --raycast on top
     own = getattr(scene.integrator(), "renderer", None)
@@ -311,6 +335,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     hide = bool(probe.renderer.options.hide_emitters)  # volpath leaves the sky out too
     volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth, "hide_emitters": hide})
     result: dict = {"scene": scene_path, "res": res, "albedo": albedo, "volpath_max_depth": max_depth,
+                    "colour_space": colour_space(scene),
                     "key": render_key(scene_path, scene, defines, integrator=probe,
                                       extra={"quick": quick, "volpath": str(volpath)})}
 
@@ -323,9 +348,11 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
 
     # 1. agreement
     W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
+    if "XYZ" in result["colour_space"]:
+        progress(f"an xyz film: every image in {result['colour_space']}, as rcq render shows it")
     progress(f"agreement: volpath {B_vp} x {spp_vp} spp and raycast 4 x 32 spp at {W}x{H} ...")
-    vp = render_batches(scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000, tick=tick)
-    rc = render_batches(scene, probe, batches=4, spp=32, seed0=0, tick=tick)
+    vp = to_rgb(render_batches(scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000, tick=tick))
+    rc = to_rgb(render_batches(scene, probe, batches=4, spp=32, seed0=0, tick=tick))
     # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds
     floor = max(sample_bound(scene, g) for g in grids) / (B_vp * spp_vp)
     verdict, t_img = agreement(rc, vp, alpha=0.01, floor=floor)
@@ -345,7 +372,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         no_env.renderer.options = probe.renderer.options.with_(env_samples=0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "env_samples=0 leaves the term out": that is the point here
-            without = render_batches(scene, no_env, batches=2, spp=32, seed0=0)
+            without = to_rgb(render_batches(scene, no_env, batches=2, spp=32, seed0=0))
         total = float(rc.mean())
         result["environment_scattering"] = {
             "env_samples": probe.renderer.options.env_samples, "mean_with": total,
@@ -365,7 +392,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         # is 1e-3 and more, at a quarter of the cost. The raycast rows' reference has the scene's own
         # options (``mine``); the volpath rows' raycast's defaults (the physical integral).
         if (spp, f, mine) not in refs:
-            refs[(spp, f, mine)] = render(scene, integrator=_raycast(f, own if mine else None), spp=spp, seed=0)
+            refs[(spp, f, mine)] = to_rgb(render(scene, integrator=_raycast(f, own if mine else None), spp=spp,
+                                                 seed=0))
             tick()
         return refs[(spp, f, mine)]
 
@@ -383,12 +411,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     rows = []
     for f in f_sweep:
         img, sec, comp = _timed(scene, _raycast(f, own), spp_rc, 0)
+        img = to_rgb(img)
         bar.update(2)
         rows.append({"method": "raycast", "setting": f"f={f:g}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp_rc)), **medium_metrics(img, reference(spp_rc), mask)})
         progress(f"raycast f={f:g}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
     for spp in spp_sweep:
         img, sec, comp = _timed(scene, volpath, spp, 0)
+        img = to_rgb(img)
         bar.update(2)
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp, f_ref, False)),
@@ -397,7 +427,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # the volpath rows' reference against itself at half its rate: how far its discretisation is from
     # converged (error ~ f^-2: its own error about a third of this difference)
     spp0 = spp_sweep[0]
-    half = render(scene, integrator=_raycast(f_ref / 2), spp=spp0, seed=0)
+    half = to_rgb(render(scene, integrator=_raycast(f_ref / 2), spp=spp0, seed=0))
     tick()
     ref0 = io.colour(reference(spp0, f_ref, False)).astype(np.float64)
     result["volpath_reference"] = {
@@ -412,7 +442,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         progress(f"reference against exact float64: not made (rcq_exact integrates clamped trilinear grids; "
                  f"this one's filter_type is {g.filter!r}, its wrap_mode {g.wrap!r})")
     elif not scattering:
-        exact = render(scene, integrator=mi.load_dict({"type": "rcq_exact"}), spp=spp_rc, seed=0)
+        exact = to_rgb(render(scene, integrator=mi.load_dict({"type": "rcq_exact"}), spp=spp_rc, seed=0))
         tick()
         result["reference_vs_exact"] = metrics(reference(spp_rc), exact)
         rmse = result["reference_vs_exact"]["rmse"]
@@ -441,9 +471,9 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
 
     # 3. multiple scattering left out
     if scattering:
-        full = io.colour(render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1,
-                                                                "hide_emitters": hide}),
-                                spp=spp_vp * (2 if quick else 4), seed=77))  # an rgba film's alpha is no light
+        full = io.colour(to_rgb(render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1,
+                                                                       "hide_emitters": hide}),
+                                       spp=spp_vp * (2 if quick else 4), seed=77)))  # an rgba film's alpha: no light
         tick()
         single = vp.mean(axis=0)  # render_batches' RGB
         result["multiple_scattering"] = {
@@ -508,6 +538,8 @@ def format_table(result: dict) -> str:
                      "each f, against the same at f=64")
     if "medium_pixels" in result:
         lines.append(coverage_line(result["medium_pixels"]))
+    if "XYZ" in result.get("colour_space", ""):
+        lines.append(f"errors and FLIP in {result['colour_space']}")
     if result.get("raycast_monte_carlo"):
         lines.append(monte_carlo_line(result["raycast_rows"]["env_samples"], result["raycast_rows"]["spp"]))
     if "environment_scattering" in result:
