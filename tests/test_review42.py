@@ -143,3 +143,44 @@ def test_compare_on_an_xyz_film_measures_in_srgb(tmp_path, monkeypatch):
         for k in ("rmse", "max_abs", "mean_abs", "flip"):
             assert np.isclose(a[k], b[k], rtol=2e-3, atol=1e-6), (a["setting"], k, a[k], b[k])
     assert np.isclose(res["rgb"]["agreement"]["p_mean"], res["xyz"]["agreement"]["p_mean"], rtol=1e-2, atol=1e-4)
+
+
+def test_memory_checks_read_the_gpu_on_cuda(monkeypatch, tmp_path):
+    """A CUDA user (80 GiB GPU, 512 GiB host) loaded a 2048^3 grid: rcq's checks before a render (``check_vol``,
+    the grid's and order pre's, the film's) compared their estimates (128 GiB for this one) with the host's
+    MemAvailable alone and let it through, to fail in Dr.Jit's allocator. Now on a ``cuda_*`` variant they
+    read the smaller of the host's and the GPU's free memory (cuMemGetInfo through libcuda, in Dr.Jit's
+    primary context; Dr.Jit 1.5.0 has no query of its own), the host's alone on llvm or where the driver
+    is missing (here: no libcuda, ``gpu_free_memory()`` None, no exception). Checked with a monkeypatched
+    variant and GPU (no GPU here)."""
+    import mitsuba as mi
+
+    from rcq.errors import SceneError
+    from rcq.io import volfile
+
+    assert volfile.gpu_free_memory() is None or volfile.gpu_free_memory() > 0  # never an exception
+    host = volfile.host_available_memory()
+    asked = []
+    monkeypatch.setattr(volfile, "gpu_free_memory", lambda device=0: asked.append(device) or 2**30)
+    assert mi.variant() == "llvm_ad_rgb"
+    assert volfile.available_memory() == host and asked == []  # llvm: the host's, the GPU never asked
+    monkeypatch.setattr(mi, "variant", lambda: "cuda_ad_rgb")
+    assert volfile._on_cuda()
+    assert volfile.available_memory() == min(host, 2**30) and asked == [0]
+    monkeypatch.setattr(volfile, "host_available_memory", lambda: None)
+    assert volfile.available_memory() == 2**30
+    monkeypatch.setattr(volfile, "gpu_free_memory", lambda device=0: None)  # no driver: the host's
+    monkeypatch.setattr(volfile, "host_available_memory", lambda: 5 * 2**30)
+    assert volfile.available_memory() == 5 * 2**30
+    # a grid the host holds but the GPU does not is refused on cuda, before anything is allocated
+    import struct
+
+    path = tmp_path / "big.vol"
+    n = 512  # 512^3 x 16 bytes = 2 GiB estimated; the file itself only its header (refused before the size check)
+    path.write_bytes(b"VOL" + bytes([3]) + struct.pack("<iiiii", 1, n, n, n, 1) + struct.pack("<6f", 0, 0, 0, 1, 1, 1))
+    monkeypatch.setattr(volfile, "gpu_free_memory", lambda device=0: 2**30)
+    with pytest.raises(SceneError, match=r"needs about 2\.0 GiB .* but 1\.0 GiB are available"):
+        volfile.check_vol(str(path))
+    monkeypatch.setattr(mi, "variant", lambda: "llvm_ad_rgb")  # the host's 5 GiB: on to the size check
+    with pytest.raises(SceneError, match="but the file has"):
+        volfile.check_vol(str(path))

@@ -48,6 +48,64 @@ BYTES_PER_VOXEL = 4 + 12
 
 
 def available_memory() -> int | None:
+    """The memory rcq's checks before a render compare their estimates with, in bytes (None where unknown):
+    the host's MemAvailable (/proc/meminfo) on a CPU variant; on a ``cuda_*`` variant the smaller of it and
+    the GPU's free memory (:func:`gpu_free_memory`), since the estimates count Mitsuba's grid and rcq's
+    lookup, which live on the GPU there, with rcq's host copy (before, the host's alone: a grid larger than
+    the GPU passed the check and failed in Dr.Jit's allocator). The host's alone where the GPU's is unknown."""
+    host = host_available_memory()
+    if not _on_cuda():
+        return host
+    gpu = gpu_free_memory()
+    if gpu is None:
+        return host
+    return gpu if host is None else min(host, gpu)
+
+
+def _on_cuda() -> bool:
+    """Whether Mitsuba's variant (if one is set) is a CUDA one."""
+    import sys
+
+    mi = sys.modules.get("mitsuba")
+    try:
+        return bool(mi is not None and (mi.variant() or "").startswith("cuda_"))
+    except Exception:  # no variant set yet
+        return False
+
+
+def gpu_free_memory(device: int = 0) -> int | None:
+    """Free memory of CUDA device ``device`` (Dr.Jit's default, 0) in bytes, by the driver's cuMemGetInfo
+    in its primary context (the one Dr.Jit uses; retained and released here), None where there is no
+    driver or a call fails. Dr.Jit 1.5.0 has no query of its own (``dr.detail`` gives the compute capability
+    and CUDA version only). Buffers in Dr.Jit's cache count as used (``dr.flush_malloc_cache()`` frees them)."""
+    import ctypes
+
+    try:
+        lib = ctypes.CDLL("libcuda.so.1")
+    except OSError:
+        return None
+    try:
+        dev, ctx = ctypes.c_int(), ctypes.c_void_p()
+        free, total = ctypes.c_size_t(), ctypes.c_size_t()
+        if lib.cuInit(0) != 0 or lib.cuDeviceGet(ctypes.byref(dev), device) != 0:
+            return None
+        if lib.cuDevicePrimaryCtxRetain(ctypes.byref(ctx), dev) != 0:
+            return None
+        try:
+            if lib.cuCtxPushCurrent_v2(ctx) != 0:
+                return None
+            try:
+                ok = lib.cuMemGetInfo_v2(ctypes.byref(free), ctypes.byref(total)) == 0
+            finally:
+                lib.cuCtxPopCurrent_v2(ctypes.byref(ctypes.c_void_p()))
+        finally:
+            lib.cuDevicePrimaryCtxRelease_v2(dev)
+    except (AttributeError, OSError):  # an old driver without these entry points
+        return None
+    return int(free.value) if ok else None
+
+
+def host_available_memory() -> int | None:
     """MemAvailable from /proc/meminfo in bytes (None where unknown)."""
     try:
         with open("/proc/meminfo") as fh:
