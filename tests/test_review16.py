@@ -9,19 +9,18 @@ from scipy import stats
 
 
 def _welch_sumsq(a: np.ndarray, b: np.ndarray, floor: float):
-    """Welch t per value of (B, N) stacks with ``floor``^2 the least standard error squared, the
+    """Welch t per value of (B, N) stacks with ``floor``^2 added to each standard error squared, the
     Welch-Satterthwaite degrees of freedom of the estimated variances (the floor, a constant, brings none;
     at least min(B) - 1), and the sum-of-t^2 test's one-sided
     p-value against sum E[F(1, nu)] with Var F(1, nu) (nu at least 4.5), as the stats module states."""
     na, nb = len(a), len(b)
     va, vb = a.var(0, ddof=1) / na, b.var(0, ddof=1) / nb
-    se2 = np.maximum(va + vb, floor**2)  # the floor as a least value (review42)
+    se2 = va + vb + floor**2
     t = (a.mean(0) - b.mean(0)) / np.sqrt(se2)
     nu = np.maximum((va + vb) ** 2 / (va**2 / (na - 1) + vb**2 / (nb - 1)), min(na, nb) - 1)
     p_min = float((2 * stats.t.sf(np.abs(t), nu)).min())
-    free = se2 > floor**2  # the sum of t^2 over the pixels the floor does not bind (review42)
-    t2, nu = t[free] ** 2, np.maximum(nu[free], 4.5)
-    z = (np.sum(t2) - np.sum(nu / (nu - 2))) / np.sqrt(np.sum(2 * nu**2 * (nu - 1) / ((nu - 2) ** 2 * (nu - 4))))
+    nu = np.maximum(nu, 4.5)
+    z = (np.sum(t**2) - np.sum(nu / (nu - 2))) / np.sqrt(np.sum(2 * nu**2 * (nu - 1) / ((nu - 2) ** 2 * (nu - 4))))
     return t, 1 - (1 - p_min) ** t.size, float(stats.norm.sf(z))
 
 

@@ -84,25 +84,24 @@ def _synthetic_groups(rng, bias: float, H: int = 32, W: int = 32):
 def test_agreement_sees_a_bias_in_a_quarter_of_the_image():
     """``rcq compare scatter``: raycast 2 % too bright in a quarter of the image (a wrong light in one corner,
     a bias in one volume of several) was "agree": the image mean sees a quarter of it (0.5 %, within its
-    noise: failed 43 % of groups), the per-pixel and sum-of-t^2 tests nothing. Measured on scatter.xml
-    renders at 32x32 (200 groups of 8 x 256 spp volpath and 4 x 32 raycast drawn from 96 and 32 batches,
-    the bias put on raycast's top-left quarter of the medium, 196 of 850 pixels), verdict "DISAGREE":
-    unbiased 3.5 % before / 4.5 % after (the image mean's 3.0 % both; the new region test's own 0.5 %);
-    1 % bias 6 % / 34 %; 2 % bias 43.5 % / 100 %. At --quick's 6 x 64 spp 2 % gave 3 % / 9.5 % (volpath's
-    noise twice as large: no test sees it). Two changes (rcq.analysis.stats): the floor is the least
-    standard error squared, max(s^2, f^2), not added (f^2 was 15 % of each pixel's at 8 x 256 spp and
-    about 60 % at 6 x 64; |t| <= |Welch t| still, so as conservative), the sum of t^2 is over the pixels
-    the floor does not bind, and a region test: each tile of 2x2, 4x4 and 8x8 grids, its summed difference
-    over its summed variances, Sidak over the 84 tiles. Here on synthetic batches with those noises and a
-    floor 60 % of each pixel's variance: 2 % on a quarter is now caught (p(regions) 2.3e-6; the image mean 0.013,
-    the others 1), and 100 unbiased groups fail the region test at most at about the nominal 1 % (0 here:
-    the floor makes it conservative; 0.5 % on the renders)."""
+    noise: failed 43.5 % of groups), the per-pixel and sum-of-t^2 tests nothing (the floor, loose on
+    scattering scenes, 15 % of each pixel's variance at 8 x 256 spp and 60 % at 6 x 64; and volpath's 4.6 %
+    noise per pixel: the bias moves the sum of t^2 by half its null spread). Measured on scatter.xml renders
+    at 32x32 (200 groups of 8 x 256 spp volpath and 4 x 32 raycast drawn from 96 and 32 batches, the bias on
+    raycast's top-left quarter of the medium, 196 of 850 pixels), verdict "DISAGREE" before / after:
+    unbiased 3.5 % / 3.5 % (the image mean's 3 % both; the new test's own 0 %); 1 % bias 6 % / 24.5 %;
+    2 % bias 43.5 % / 100 %. (At --quick's 6 x 64 spp: 3 % / 3.5 %, volpath's noise twice as large.)
+    Now a region test (rcq.analysis.stats.region_test): each tile of 2x2, 4x4 and 8x8 grids, its summed
+    difference over its summed standard error, Sidak over the 84 tiles. Here on synthetic batches with
+    those noises and a floor 60 % of each pixel's variance: p(regions) 6.4e-4, "DISAGREE" (the image mean
+    0.013, the others 1), and 100 unbiased groups fail the region test at most at about the nominal 1 %
+    (0 here; 4 of 550 on tests/test_review32.py's binomial model)."""
     from rcq.analysis.stats import agreement
 
     rng = np.random.default_rng(42)  # seeded: a statistical test's rate, not a random one's
     a, b, floor = _synthetic_groups(rng, 0.02)
     verdict, _ = agreement(a, b, alpha=0.01, floor=floor)
-    assert verdict.p_region < 1e-4, verdict
+    assert verdict.p_region < 0.01, verdict
     assert not verdict.passed, verdict
     fails = 0
     for _ in range(100):

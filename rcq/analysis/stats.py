@@ -34,29 +34,32 @@ with albedo 0 returns ``L_env`` or 0 per sample) shows a sample variance of 0
 in a pixel where the rare outcome never happened, although its true variance
 is not 0; t would then be unbounded. ``floor`` is the smallest step one
 sample can make in the reference's mean (e.g. ``L_max / total spp``); its
-square is every standard error squared's least value, :math:`se^2 = \max(\hat v, f^2)`.
+square is added to every standard error squared.
 
-**The floor as a least value, not added** (review42). It was added, :math:`\hat v + f^2`: on scattering
-scenes the sample bound (albedo, phase maximum, the lights) is loose, and :math:`f^2` came to 15 % of each
-pixel's :math:`\hat v` at compare's 8 x 256 spp and about 60 % at --quick's 6 x 64 (scatter.xml), shrinking
-every t: a 2 % bias on a quarter of the image passed the per-pixel and sum-of-squares tests in every group.
-With the maximum, :math:`se^2 \ge \hat v` still, so :math:`|t| \le` Welch's and the tests stay
-conservative (below), and a pixel whose spread is known (:math:`\hat v \ge f^2`) gets Welch's t exactly.
-The **sum of t²** is taken over those pixels alone: under the null (normal batch means, :math:`\Delta`
-independent of :math:`\hat v`), :math:`E[t^2 \mid \hat v \ge f^2] = E[\sigma^2 Z^2] E[1/\hat v \mid \hat v
-\ge f^2] \le E[F(1,\nu)]`: conditioning on a large :math:`\hat v` only shrinks t², so its F(1, ν) null
-stays an upper bound; a floored pixel, whose :math:`t^2 = \Delta^2/f^2` sits far below F(1, ν), counted
-its null mean and no t² worth it (Σt² was about 60 % of its null mean on unbiased groups). Measured on
-scatter.xml at 32x32 (200 groups, 8 x 256 spp volpath and 4 x 32 raycast from 96 and 32 batches;
-raycast's top-left quarter of the medium made 1 % / 2 % bright): groups failed 3.5 % / 6 % / 43.5 %
-before (all by the image mean), 4.5 % / 34 % / 100 % now (the regions' own false alarms 0.5 %; the
-image mean's 3 % at no bias is as before). At --quick's 6 x 64 spp the 2 % one fails 9.5 % (3 % before):
-volpath's noise there (9 % of a pixel) is too large for any of the tests.
+**A bias in part of the image: the region test** (review42). On scattering scenes the sample bound
+(albedo, phase maximum, the lights) is loose: :math:`f^2` came to 15 % of each pixel's :math:`\hat v` at
+compare's 8 x 256 spp and about 60 % at --quick's 6 x 64 (scatter.xml), and Σt² to about 60 % of its null
+mean on unbiased groups, so a 2 % bias on a quarter of the image passed the per-pixel and sum-of-squares
+tests in every group; only the image mean saw a quarter of it. Neither test could see it without the
+floor either: volpath's noise is 4.6 % of a pixel there, so the bias moves Σt² by about half its null
+standard deviation. A tighter floor, :math:`se^2 = \max(\hat v, f^2)` (still :math:`\ge \hat v`, so
+:math:`|t| \le` Welch's), was tried and left: on binomial volpath samples (albedo 0: each sample 0 or the
+sky; 6 batches) its sum of t² failed 1.3 % to 2 % of agreeing groups at level 1 % (a pixel's mean and
+spread are then dependent and Welch's t has heavy tails), and on ``absorb --quick`` its per-pixel p fell
+from 0.246 to 0.0496. The tiles keep the sign and gain :math:`\sqrt{P}` in signal to noise over one pixel;
+their standard error is the summed per-pixel one (the floor added, as conservative as the pixels'), their
+degrees of freedom the Satterthwaite ones of that sum. Measured on scatter.xml at 32x32 (200 groups,
+8 x 256 spp volpath and 4 x 32 raycast drawn from 96 and 32 batches; raycast's top-left quarter of the
+medium made 1 % / 2 % bright): groups failed 3.5 % / 6 % / 43.5 % before (the image mean), 3.5 % / 24.5 % /
+100 % now (the region test's own false alarms 0 of 200). At --quick's 6 x 64 spp the 2 % one fails 3.5 %
+(3 % before): volpath's noise there (9 % of a pixel) is too large for
+any of the tests. On the binomial model of tests/test_review32.py the region test failed 4 of 550 agreeing
+groups at level 1 %.
 
 **Degrees of freedom with a floor.** The Welch-Satterthwaite degrees of freedom are those of the *estimated*
 part :math:`\hat v = s_a^2/B_a + s_b^2/B_b` alone,
 :math:`\nu = \hat v^2 / (\frac{(s_a^2/B_a)^2}{B_a-1} + \frac{(s_b^2/B_b)^2}{B_b-1})`, at least
-:math:`\min(B_a, B_b) - 1`. Since :math:`|t| = |\Delta| / \sqrt{\hat v + f^2} \le |\Delta| / \sqrt{\hat v}`
+:math:`\min(B_a, B_b) - 1`. Since :math:`|t| = |\Delta| / \sqrt{\max(\hat v, f^2)} \le |\Delta| / \sqrt{\hat v}`
 and the right side is Welch's statistic, :math:`P(|t| > x) \le P(|t_\nu| > x)`: the floor makes the test
 conservative, never liberal. Counting :math:`f^2` in the plug-in formula's numerator, as the test did
 before, gave a pixel whose few batches *happened* to agree closely (its :math:`\hat v` far below the
@@ -108,9 +111,9 @@ def welch_t(a: np.ndarray, b: np.ndarray, floor: float = 0.0):
     na, nb = a.shape[0], b.shape[0]
     va = a.var(axis=0, ddof=1) / na
     vb = b.var(axis=0, ddof=1) / nb
-    est = va + vb  # the estimated part of se2: the floor is a constant, known, and brings no degrees of freedom
-    se2 = np.maximum(est, floor**2)  # the floor as a least value, not added (see the module docstring)
+    se2 = va + vb + floor**2
     diff = a.mean(axis=0) - b.mean(axis=0)
+    est = va + vb  # the estimated part of se2: the floor is a constant, known, and brings no degrees of freedom
     with np.errstate(divide="ignore", invalid="ignore"):
         t = diff / np.sqrt(se2)
         dof = np.maximum(est**2 / (va**2 / (na - 1) + vb**2 / (nb - 1)), min(na, nb) - 1)
@@ -180,17 +183,12 @@ def agreement(
     p = 2.0 * stats.t.sf(np.abs(tt), nu)
     p_min = float(p.min())
     p_pixel = float(-np.expm1(n * np.log1p(-p_min))) if p_min < 1 else 1.0
-    # sum of t^2 over the pixels the floor does not bind (their t is Welch's; see the module docstring):
-    # E[F(1,nu)] = nu/(nu-2), Var = 2 nu^2 (nu-1) / ((nu-2)^2 (nu-4)).
-    free = se2[use] > floor**2
-    if free.any():
-        nu_c = np.maximum(nu[free], 4.5)
-        mean = nu_c / (nu_c - 2)
-        var = 2 * nu_c**2 * (nu_c - 1) / ((nu_c - 2) ** 2 * (nu_c - 4))
-        z = (np.sum(tt[free] ** 2) - mean.sum()) / np.sqrt(var.sum())
-        p_sumsq = float(stats.norm.sf(z))
-    else:
-        p_sumsq = 1.0
+    # sum of t^2: E[F(1,nu)] = nu/(nu-2), Var = 2 nu^2 (nu-1) / ((nu-2)^2 (nu-4)).
+    nu_c = np.maximum(nu, 4.5)
+    mean = nu_c / (nu_c - 2)
+    var = 2 * nu_c**2 * (nu_c - 1) / ((nu_c - 2) ** 2 * (nu_c - 4))
+    z = (np.sum(tt**2) - mean.sum()) / np.sqrt(var.sum())
+    p_sumsq = float(stats.norm.sf(z))
     p_region = region_test(diff, se2, dof, use)
     ma = np.asarray(a, dtype=np.float64).reshape(a.shape[0], -1).mean(axis=1)
     mb = np.asarray(b, dtype=np.float64).reshape(b.shape[0], -1).mean(axis=1)
