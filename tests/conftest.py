@@ -41,6 +41,38 @@ def pytest_report_header(config):
     return f"rcq {rcq.__version__} under test: {os.path.dirname(rcq.__file__)} ({how})"
 
 
+#: Tests that take 15 s or more on an idle 2-core machine (``--durations``): started first, so that neither
+#: pytest-xdist worker ends the run with one of them alone (test_wheel.py and test_study.py came last in
+#: the collection's order, and the other worker idled for their minute and more).
+LONG_TESTS = (
+    "tests/test_wheel.py::",
+    "tests/test_study.py::test_quick_study",
+    "tests/test_compare.py::test_compare_reports_the_environments_share",
+    "tests/test_review20.py::test_the_contact_sheet_of_very_many_values_shows_an_evenly_spaced_choice",
+    "tests/march/test_hard_scenes.py::test_512_cubed_grid",
+    "tests/test_review29.py::test_device_check_dry_run_passes_and_writes_to_out",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Two changes to the order of the run, none to what a test does (each is independent of order):
+
+    * the tests of a module that share a module-scoped fixture of that module (test_wheel.py's wheel and
+      venv, test_volpath.py's volpath batches, test_distributed.py's Dask cluster, ...) form one
+      pytest-xdist group (``--dist loadgroup``, pyproject.toml), so that the fixture is made once, not
+      once on each worker (``--dist load`` sent a module's consecutive tests to both workers);
+    * the long tests (:data:`LONG_TESTS`) come first, groups first among them (xdist's loadgroup sends
+      the groups of more tests first, then the single tests in this order)."""
+    for item in items:
+        module = item.nodeid.split("::")[0]
+        info = getattr(item, "_fixtureinfo", None)
+        defs = [d[-1] for d in info.name2fixturedefs.values() if d] if info is not None else []
+        if any(d.scope == "module" and d.baseid == module for d in defs):
+            item.add_marker(pytest.mark.xdist_group(module))
+    long = [i for i in items if i.nodeid.startswith(LONG_TESTS)]
+    items[:] = long + [i for i in items if not i.nodeid.startswith(LONG_TESTS)]
+
+
 @pytest.fixture(scope="session", autouse=True)
 def scene_data():
     """Every bundled scene and grid, in rcq.scenes.default_dir() (made once, kept between runs)."""
