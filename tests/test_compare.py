@@ -109,7 +109,10 @@ def test_compare_reaches_the_film_of_a_scene_without_res(tmp_path, capsys):
 
 
 def test_compare_reports_the_environments_share(tmp_path, capsys):
-    # scatter.xml (albedo 0.8, a directional light) under a constant sky of 0.2: the issue's scene
+    """scatter.xml (albedo 0.8, a directional light) under a constant sky of 0.2: the issue's scene. At an
+    8 x 8 film (16 x 16 before): the share is a ratio of the image's means over the same framing, which the
+    film's size does not change (measured 11.746 % at 16^2, 11.747 % at 8^2; both PASS the agreement), and
+    the compare took 45.7 s of CPU at 16^2 against 18.8 s at 8^2 (a loaded 2-core machine)."""
     import os
     import shutil
 
@@ -120,7 +123,7 @@ def test_compare_reports_the_environments_share(tmp_path, capsys):
     shutil.copy(scene_path("data/absorb.vol"), tmp_path / "data" / "absorb.vol")
     (tmp_path / "sky.xml").write_text(text, encoding="utf-8")
     out = tmp_path / "cmp"
-    rc = cli.main(["compare", str(tmp_path / "sky.xml"), "-o", str(out), "--quick", "--res", "16",
+    rc = cli.main(["compare", str(tmp_path / "sky.xml"), "-o", str(out), "--quick", "--res", "8",
                    "--raycast", "env_samples=2"])
     printed = capsys.readouterr().out
     assert rc == 0, printed
