@@ -49,9 +49,13 @@ def installed(tmp_path_factory):
     _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", tmp / "dist", src], tmp)
     (wheel,) = (tmp / "dist").glob("rcq-*.whl")
     venv = tmp / "venv"
-    _run([sys.executable, "-m", "venv", venv], tmp)
+    # A venv without pip of its own, the wheel installed into it by this environment's pip (``--python``):
+    # the same files installed, without ensurepip's copy of pip (9.3 s of CPU before, 2.2 s now, for the
+    # venv and the install together).
+    _run([sys.executable, "-m", "venv", "--without-pip", venv], tmp)
     py = venv / "bin" / "python"
-    _run([py, "-m", "pip", "install", "-q", "--disable-pip-version-check", "--no-deps", wheel], tmp)
+    _run([sys.executable, "-m", "pip", "--python", py, "install", "-q", "--disable-pip-version-check", "--no-deps",
+          wheel], tmp)
     # The pinned dependencies are this environment's (run.sh's .venv-test installs them from pyproject.toml's
     # pins, so that resolution is tested there): its site-packages after the new venv's own, on sys.path by
     # a .pth file (a plain path line: the folder's own .pth files, an editable rcq's finder among them, are
