@@ -51,6 +51,12 @@ LONG_TESTS = (
     "tests/test_review20.py::test_the_contact_sheet_of_very_many_values_shows_an_evenly_spaced_choice",
     "tests/march/test_hard_scenes.py::test_512_cubed_grid",
     "tests/test_review29.py::test_device_check_dry_run_passes_and_writes_to_out",
+    # the longest of the run of 15 Dec 02:00 (a loaded machine: 75 min in all), after those above
+    "tests/test_gradients.py::test_reverse_matches_central_differences_of_the_twin[tf=linear-shading=phong]",
+    "tests/test_fuzz_cli.py::test_fuzz_cli_subprocess",
+    "tests/test_hostile.py::test_killed_sweep_resumes",
+    "tests/test_precision_study.py::test_precision_study_quick",
+    "tests/march/test_adaptive.py::test_gradients_replay_the_rays_own_step",
 )
 
 
