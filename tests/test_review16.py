@@ -165,23 +165,28 @@ def test_the_studys_error_target_chart_times_frames_not_scene_loading(tmp_path, 
     scene is loaded and rendered once before the timer, the frame timed is the second render (the chart
     and caption say "warm"; the first renders' times are kept in the numbers' first_s). Checked by making
     each scene's loading take 0.5 s longer: before, every point's time was over 0.5 s; now none is, and
-    the errors stay those of the renders (the largest below 0.25 LSB for the target 0.25)."""
+    the errors stay those of the renders (the largest below 0.25 LSB for the target 0.25).
+    The loading's extra time is the clock's, not a sleep: each load moves ``time.perf_counter`` on by
+    1000 s (still monotonic), so a frame timed with its loading reads over 1000 s and a warm frame far
+    less, however loaded the machine (a real 0.5 s sleep against a 0.5 s limit failed once at 0.518 s
+    under a load of 10 to 15, review40)."""
     import time
 
     from rcq.analysis import study
 
-    real = study.load_scene
+    real, clock, ahead = study.load_scene, time.perf_counter, [0.0]
 
     def slow(*args, **kwargs):
-        time.sleep(0.5)
+        ahead[0] += 1000.0
         return real(*args, **kwargs)
 
+    monkeypatch.setattr(time, "perf_counter", lambda: clock() + ahead[0])
     monkeypatch.setattr(study, "load_scene", slow)
     s = study.Study(str(tmp_path / "st"), quick=True, progress=lambda line: None)
     s.error_target()
     nums = s.results["sections"]["error_target"]["numbers"]
     seconds = [t for _, t in nums["uniform"] + nums["adaptive"]]
-    assert max(seconds) < 0.5, seconds
+    assert max(seconds) < 1000.0, seconds
     assert len(nums["first_s"]["uniform"]) == len(nums["rates"]) and len(nums["first_s"]["adaptive"]) == 3
     assert all(e <= t for (e, _), t in zip(nums["adaptive"], nums["targets_lsb"], strict=True))
     assert "warm" in s.results["sections"]["error_target"]["images"][0][1]

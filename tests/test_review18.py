@@ -220,7 +220,9 @@ def test_a_sweep_piped_into_head_stops_quietly(tmp_path):
     p = subprocess.Popen([RCQ, "sweep", "demo", "--param", f"f={values}", "-D", "res=8", "-D", "spp=1", "-o",
                           str(tmp_path / "sw")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path, env=e)
     first = p.stdout.readline()
-    p.stdout.close()  # head -1 leaves
+    while first and not first.startswith(b"["):  # a loaded machine's "checking the 24 combinations ..." first
+        first = p.stdout.readline()
+    p.stdout.close()  # head -1 leaves (after the first render's line)
     err = p.stderr.read().decode()
     assert p.wait(timeout=120) == 141, err
     assert first.startswith(b"[1/24] f-1: ") and err.strip() == "", err
