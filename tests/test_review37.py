@@ -308,3 +308,40 @@ def test_a_frozen_render_is_refused_clearly():
     assert any(isinstance(e, RcqError) and "render_backward" in str(e) for e in _chain(info.value))
     img = np.array(mi.render(scene, spp=1))
     assert np.all(np.isfinite(img)) and img.max() > 0
+
+
+@pytest.mark.parametrize("name", ["auto", "mr-generic", "ct-bone"])
+@pytest.mark.parametrize("value, dtype", [(1000, np.int16), (1000.0, np.float32), (-3.3e7, np.float32), (0, np.uint8)])
+def test_presets_on_a_constant_scan_give_points_float32_tells_apart(name, value, dtype):
+    """``rcq scene ct.nrrd -o mine/ct.xml`` of a constant volume (every voxel 1000, int16): after the float32 tie
+    refusal above, it failed with "control points 2 and 3 of 'color' (values 999.99992 and 999.99997) round to
+    the same float32 value" (test_review14's square-image test, in the full suite): a percentile preset's
+    colour-map range is then one float32 step wide (the percentiles' nudges), and the map's inner knots
+    fell on its ends' float32 values; with those dropped, the scene's merged tf_points (colour and opacity
+    points) still tied, refused when the XML was read back. Now the colour map keeps an inner knot only
+    where its float32 value is its own, and the merged curves make one point of a float32 group: every
+    preset's points are strictly increasing in float32 (6 of 45 preset and constant-volume pairs failed
+    before: mr-generic and auto at 1000 and -3.3e7)."""
+    from rcq.optics.transfer import check_float32_distinct
+    from rcq.scan import presets
+
+    data = np.full((4, 4, 4), value, dtype)
+    tf, _ = presets.resolve(presets.load(name, data), data)
+    x = np.asarray(tf.points)[:, 0]
+    assert np.all(np.diff(x.astype(np.float32)) > 0), x
+    check_float32_distinct(x, "points")
+
+
+def test_a_colour_and_an_opacity_point_one_float32_value_apart_merge_into_one():
+    """``color_opacity_tf`` (ParaView's and Slicer's two curves) with a colour point at 1000 and an opacity
+    point at 1000.00001 (the same float32 value, 1000): the union held both, a LinearTF the kernel sees as a
+    jump and a scene's tf_points refuses. Now one point at float32 1000, where the colour is the colour
+    curve's there (its end, 1) and the opacity the opacity curve's (its value at 1000, 0.5 * 1000 / 1000.00001
+    by the line from (0, 0) to (1000.00001, 0.5), 0.4999999950): both curves kept to float32."""
+    from rcq.optics.transfer import color_opacity_tf
+
+    tf = color_opacity_tf([[0, 0, 0, 0], [1000.0, 1, 1, 1]], [[0, 0], [1000.00001, 0.5]])
+    pts = np.asarray(tf.points)
+    assert pts.shape[0] == 2 and np.float32(pts[1, 0]) == np.float32(1000.0)
+    np.testing.assert_allclose(pts[1, 1:4], 1.0, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(pts[1, 4], 0.5 * 1000 / 1000.00001, rtol=1e-9)

@@ -481,6 +481,15 @@ def color_opacity_tf(color, opacity) -> LinearTF:
     c = _curve("color", color, 4)
     o = _curve("opacity", opacity, 2)
     xs = np.union1d(c[:, 0], o[:, 0])
+    # a colour point and an opacity point apart in float64 but one float32 value (a percentile preset on a
+    # constant scan) would be two points the kernel cannot tell apart, refused where the TF is read back
+    # (a scene's tf_points): such a group becomes one point at its float32 value, both curves taken there
+    with np.errstate(over="ignore"):
+        f32 = xs.astype(np.float32)
+    if np.any(np.diff(f32) <= 0):
+        groups = np.concatenate([[0], np.flatnonzero(np.diff(f32) > 0) + 1])
+        sizes = np.diff(np.append(groups, len(xs)))
+        xs = np.where(sizes > 1, f32[groups].astype(np.float64), xs[groups])
     rgb = [np.interp(xs, c[:, 0], c[:, j]) for j in (1, 2, 3)]
     return LinearTF(np.column_stack([xs, *rgb, np.interp(xs, o[:, 0], o[:, 1])]))
 
@@ -538,6 +547,18 @@ def colormap_tf(colormap: str, range, opacity, samples: int = 33, tolerance: flo
     rgb = np.clip(np.asarray(cmap(t), dtype=np.float64)[:, :3], 0.0, 1.0)
     xs = lo + t * (hi - lo)
     xs[0], xs[-1] = lo, hi  # exactly: lo + (hi - lo) can miss hi by an ulp (a point beside an opacity point at hi)
+    # A range a few float32 steps wide (a percentile preset on a constant scan: its ends one float32 step apart)
+    # leaves the map's inner knots on the same float32 values as their neighbours, which the colour curve
+    # refuses: an inner knot is kept only where its float32 value is its own (no colour is lost that the
+    # kernel's float32 comparisons could show; the ends are kept)
+    with np.errstate(over="ignore"):
+        f32 = xs.astype(np.float32)
+    keep = [0]
+    for i in np.arange(1, len(xs) - 1):  # (``range`` is this function's argument)
+        if f32[keep[-1]] < f32[i] < f32[-1]:
+            keep.append(i)
+    keep.append(len(xs) - 1)
+    xs, rgb = xs[keep], rgb[keep]
     return color_opacity_tf(np.column_stack([xs, rgb]), opacity)
 
 
