@@ -474,28 +474,8 @@ def _vti(path, data, compress: bool):
     return str(path)
 
 
-@pytest.mark.parametrize("compress", [False, True])
-def test_reading_a_vti_holds_few_copies_of_its_voxels(tmp_path, compress):
-    r"""A researcher reads a CT saved from ParaView or VTK as .vti (here 384 x 384 x 40 int16, 11 MiB),
-    raw appended or zlib-compressed (ParaView's default), ``rcq render ct.vti``. Before: the reading peaked
-    at 3.0 (raw) and 3.6 (zlib) times the scan's size: the appended bytes copied out of the file's, the
-    inflated blocks joined into a second buffer, then the array cast into a third. Now the appended bytes
-    are a view of the file's, the blocks are inflated into one buffer that becomes the array: 2.0 (the
-    file and the array) and 1.8 (the compressed file and the array)."""
-    import subprocess
-    import sys
-
-    if not _can_measure_peak():
-        pytest.skip("needs Linux's /proc/self/clear_refs (writable) to measure the peak")
-    data = np.random.default_rng(0).integers(-1000, 2000, size=(40, 384, 384)).astype(np.int16)
-    np.save(tmp_path / "want.npy", data)
-    path = _vti(tmp_path / "ct.vti", data, compress)
-    small = _vti(tmp_path / "small.vti", data[:4, :8, :8], compress)
-    out = subprocess.run([sys.executable, "-c", _PEAK, path, str(tmp_path / "want.npy"), small], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=120, env=_peak_env())
-    assert out.returncode == 0, out.stderr
-    ratio = float(out.stdout.split()[-1])
-    assert ratio < 2.5, ratio
+# The .vti peak test (3.0 and 3.6 times the scan before, 2.0 and 1.8 after) is test_review38's
+# test_reading_an_appended_vti_holds_its_voxels_once now, with review38's tighter limit (1.00 and 1.00).
 
 
 _RESOLVE_PEAK = r"""

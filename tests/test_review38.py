@@ -124,7 +124,8 @@ def test_reading_an_appended_vti_holds_its_voxels_once(tmp_path, compress):
     was read into memory and the voxels copied out of it (the file's bytes read-only), or inflated from it:
     1.99 (uncompressed) and 1.83 (zlib) times the scan's size at the peak. Now only the XML is read; the
     voxels are read from the file at their offset into their array, or its blocks read one at a time and
-    inflated into it: 1.00 and 1.00."""
+    inflated into it: 1.00 and 1.00. (Review33's earlier reading peaked at 3.0 and 3.6 times, then 2.0 and
+    1.8: this test replaces its, on the same files, with the tighter limit.)"""
     if not _can_measure_peak():
         pytest.skip("needs Linux's /proc/self/clear_refs (writable) to measure the peak")
     data = np.random.default_rng(0).integers(-1000, 2000, size=(40, 384, 384)).astype(np.int16)
