@@ -355,3 +355,31 @@ def test_one_volume_of_a_4d_nifti_is_read_alone(tmp_path):
     ratio = float(out.stdout.split()[-1])
     assert ratio < 1.5, ratio
     np.testing.assert_allclose(read_scan(path, volume=7).spacing, [2, 2, 3])
+
+
+@pytest.mark.parametrize("sheared", [False, True])
+def test_nan_in_a_rescaled_nifti_is_said_to_read_as_the_intercept(tmp_path, sheared):
+    """A float32 statistical map with NaN outside the mask and a rescale (scl_slope 2, scl_inter 5), ``rcq render
+    map.nii``. ITK's reader (whose rules rcq's own NIfTI reading follows, review38) makes a NaN 0 and then
+    rescales it: the voxel reads as 5. Before: the warning said "read as 0"; and a sheared affine's file (read
+    by nibabel, which ITK refuses) made the voxel 0 after the rescale, so the same file read 5 there untilted
+    and 0 tilted. Now the warning says "read as 5" and names the intercept, and both read 5 (checked); an
+    unscaled file still says and reads 0 (test_review22)."""
+    import nibabel as nib
+
+    from rcq.io.readers import read_scan
+
+    a = np.random.default_rng(2).random((12, 10, 8)).astype(np.float32)
+    a[3, 4, 5] = np.nan
+    affine = np.eye(4)
+    if sheared:
+        affine[0, 2] = 0.3  # a gantry tilt: ITK refuses it, nibabel reads it
+    img = nib.Nifti1Image(a, affine)
+    img.header.set_slope_inter(2.0, 5.0)
+    nib.save(img, str(tmp_path / "map.nii"))
+    with pytest.warns(UserWarning, match=r"holds 1 NaN voxels \(first at voxel x,y,z=\(3, 4, 5\)\): read as 5, "
+                                         r".*scl_inter 5"):
+        scan = read_scan(str(tmp_path / "map.nii"))
+    assert np.isfinite(scan.data).all()
+    nan_at = [v for v in np.asarray(scan.data).ravel() if v == 5.0]
+    assert len(nan_at) == 1, "the NaN voxel reads as the intercept, 5"

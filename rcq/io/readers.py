@@ -277,6 +277,7 @@ def _warn_nifti_nonfinite(path: str, read_as: np.ndarray | None = None, counted:
         if img.get_data_dtype().kind not in "fc":
             return
         proxy, shape = img.dataobj, img.shape
+        became = _nifti_nonfinite_value(img)
         nan = inf = 0
         first = None
         step = max(1, (1 << 24) // max(1, int(np.prod(shape[:2]))))
@@ -289,16 +290,27 @@ def _warn_nifti_nonfinite(path: str, read_as: np.ndarray | None = None, counted:
                 first = (int(at[0]), int(at[1]), int(at[2]) + z0) if len(at) >= 3 else tuple(map(int, at))
     except Exception:  # noqa: BLE001 (ITK read it; nibabel could not: nothing more to say)
         return
-    _say_nonfinite(path, nan, inf, first)
+    _say_nonfinite(path, nan, inf, first, became)
 
 
-def _say_nonfinite(path: str, nan: int, inf: int, first) -> None:
+def _nifti_nonfinite_value(img) -> float:
+    """What a NaN or Inf voxel of the nibabel image ``img`` reads as: ITK's NIfTI reader makes it 0 before its
+    rescale, so the intercept (scl_inter; nibabel's NaN or none meaning 0)."""
+    inter = getattr(img.dataobj, "inter", 0.0)
+    inter = 0.0 if inter is None else float(inter)
+    return inter if np.isfinite(inter) else 0.0
+
+
+def _say_nonfinite(path: str, nan: int, inf: int, first, became: float = 0.0) -> None:
+    """Warn of ``nan`` NaN and ``inf`` Inf voxels, which read as ``became`` (0, or the file's scl_inter where
+    it rescales: ITK makes them 0 before the rescale)."""
     import warnings
 
     if nan or inf:
         what = " and ".join(f"{n} {name}" for n, name in ((nan, "NaN"), (inf, "Inf")) if n)
-        warnings.warn(f"scan {path!r} holds {what} voxels (first at voxel x,y,z={first}): read as 0, as ITK's "
-                      "NIfTI reader makes them (to render them otherwise, replace them first, e.g. "
+        how = "" if became == 0 else f"0, then the file's rescale, its scl_inter {became:g}; "
+        warnings.warn(f"scan {path!r} holds {what} voxels (first at voxel x,y,z={first}): read as {became:g}, "
+                      f"as ITK's NIfTI reader makes them ({how}to render them otherwise, replace them first, e.g. "
                       "numpy.nan_to_num(data, nan=0, posinf=VALUE, neginf=VALUE))", stacklevel=4)
 
 
@@ -394,7 +406,9 @@ def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | 
                     data[z0:z0 + n] = slab
     except (OSError, EOFError, ValueError, gzip.BadGzipFile):
         return None
-    return data, (nan, inf, first)
+    # what a NaN or Inf became: 0, then the rescale (the intercept), in the array's type
+    became = float(np.asarray(0.0 * slope + inter if rescale else 0.0, dtype=out))
+    return data, (nan, inf, first, became)
 
 
 def _with_affine(scan: Scan, affine: np.ndarray) -> Scan:
@@ -424,7 +438,8 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
     """A NIfTI file whose affine is not a rotation times voxel sizes (sheared: a CT's gantry tilt, an affine
     registration written into the header), which ITK refuses; read by nibabel, placed by its affine (rcq's
     grids take any affine ``to_world``), and a NIfTI-2 file, which SimpleITK 2.5 does not read. NaN and Inf
-    become 0, as ITK's NIfTI reader makes them (said: :func:`_warn_nifti_nonfinite`)."""
+    become 0 before the rescale (the intercept), as ITK's NIfTI reader makes them (said:
+    :func:`_warn_nifti_nonfinite`)."""
     try:
         import nibabel as nib
 
@@ -441,7 +456,8 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
         raise SceneError(f"scan {path!r} is {arr.ndim}D; rcq renders 3D volumes")
     if arr.dtype.kind == "f":
         _warn_nifti_nonfinite(path)
-        arr = np.where(np.isfinite(arr), arr, 0).astype(arr.dtype)
+        # as ITK reads them (0 before the rescale: the intercept), the same voxels with a tilt or without
+        arr = np.where(np.isfinite(arr), arr, _nifti_nonfinite_value(img)).astype(arr.dtype)
     affine = _nifti_affine(path)
     if affine is None:
         raise SceneError(f"scan {path!r} could not be read: {itk_message}")
