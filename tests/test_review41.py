@@ -183,3 +183,34 @@ def test_a_mediums_scale_with_a_transfer_function_is_said_to_have_no_effect():
         assert not [w for w in seen if "no effect with a transfer function" in str(w.message)]
         if opts:
             assert np.array_equal(img, scaled) and img.max() > 0.05  # the scale indeed changes nothing
+
+
+def test_compare_takes_a_radiancemeter_scene(tmp_path):
+    """A user measures one ray with Mitsuba's ``radiancemeter`` (a 1x1 film, as Mitsuba requires) through an
+    absorbing cube and asks ``rcq compare s.xml --quick``. Before: exit 2 with Mitsuba's "This sensor only
+    supports films of size 1x1 Pixels!" (compare sets the film to its --res of 48), and with the film kept,
+    a reshape error in the medium mask (the sensor's one ray, width 1, for 16 positions). Now the film stays
+    1x1 and the one ray's medium mask is that ray's: compare passes, its frame 1x1 with the medium in its
+    one pixel (review41's found item; 4 s here)."""
+    import json
+
+    from rcq.analysis.compare import run_compare
+
+    path = tmp_path / "s.xml"
+    path.write_text("""<scene version="3.0.0">
+  <integrator type="raycast"><string name="tf" value="none"/></integrator>
+  <sensor type="radiancemeter">
+    <point name="origin" x="0.5" y="0.5" z="-2"/>
+    <vector name="direction" x="0" y="0" z="1"/>
+    <film type="hdrfilm"><integer name="width" value="1"/><integer name="height" value="1"/></film>
+  </sensor>
+  <shape type="cube">
+    <bsdf type="null"/>
+    <medium type="homogeneous" name="interior"><rgb name="sigma_t" value="1"/><rgb name="albedo" value="0"/></medium>
+  </shape>
+  <emitter type="constant"/>
+</scene>""", encoding="utf-8")
+    run_compare(str(path), str(tmp_path / "out"), quick=True)
+    report = json.load(open(tmp_path / "out" / "compare.json", encoding="utf-8"))
+    assert report["agreement"]["passed"] and report["agreement"]["pixels"] == 1, report["agreement"]
+    assert report["medium_pixels"] == {"pixels": 1, "of": 1, "share": 1.0, "width": 1, "height": 1}

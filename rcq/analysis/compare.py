@@ -176,7 +176,8 @@ def medium_pixels(scene, sub: int | None = None, max_hits: int = 16) -> np.ndarr
         live = live & si.is_valid() & si.shape.is_medium_transition()
         hit |= live
         ray = si.spawn_ray(ray.d)
-    return np.array(hit, bool).reshape(H, sub, W, sub).any(axis=(1, 3))
+    # a sensor whose ray does not depend on the position (a radiancemeter: one fixed ray) gives width 1
+    return np.broadcast_to(np.array(hit, bool), (H * sub * W * sub,)).reshape(H, sub, W, sub).any(axis=(1, 3))
 
 
 def medium_metrics(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> dict:

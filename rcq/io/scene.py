@@ -323,9 +323,13 @@ def _resized(path: str, size: int, defines: dict | None = None) -> str:
     import xml.etree.ElementTree as ET
 
     root = _root(path)
-    film = next((f for sensor in root.iter("sensor") for f in sensor.iter("film")), None)
+    sensor = next((sensor for sensor in root.iter("sensor") if next(sensor.iter("film"), None) is not None), None)
+    film = None if sensor is None else next(sensor.iter("film"))
     if film is None:
         raise SceneError(f"scene {os.path.basename(path)!r} has no <film> in a <sensor> to set the image size of")
+    if sensor.get("type") == "radiancemeter":  # one ray, a 1x1 film (Mitsuba refuses any other size): kept
+        with open(path, encoding="utf-8") as fh:
+            return fh.read()
     ints = {i.get("name"): i for i in film.iter("integer")}
     values = {d.get("name"): d.get("value") for d in root.iter("default")}
     values.update({k: str(v) for k, v in (defines or {}).items()})
