@@ -51,10 +51,7 @@ def test_colour_only_paraview_preset_takes_paraviews_default_opacity_ramp(tmp_pa
                                     '<Point x="300" r="1" g="1" b="1"/></ColorMap></ColorMaps>', encoding="utf-8")
     rgb, a = _tf(str(tmp_path / "m.xml")).eval_ref(np.array([0.0, 100.0]))
     assert np.allclose(a, [0.25, 0.5]) and np.allclose(rgb[:, 0], [0.25, 0.5]), (rgb, a)
-    try:
-        import vtk
-    except ModuleNotFoundError:
-        return
+    vtk = pytest.importorskip("vtk")  # in the [test] extra: skipped visibly where it is missing
     # against VTK: the ramp is vtkPiecewiseFunction's of ParaView's default Points rescaled to [-1000, 1000]
     pwf = vtk.vtkPiecewiseFunction()
     pwf.AddPoint(-1000, 0, 0.5, 0)
@@ -105,10 +102,7 @@ def test_log_scale_preset_rescaled_in_log_space(tmp_path):
         tf = _tf(path + "@data", np.array([-5.0, 200.0]))
     rgb, _ = tf.eval_ref(np.array([2.0]))  # the middle of [0.02, 200] in log space: 10^0.3 = 2.0
     assert np.allclose(rgb, 0.5, atol=2e-3), rgb
-    try:
-        import vtk
-    except ModuleNotFoundError:
-        return
+    vtk = pytest.importorskip("vtk")  # in the [test] extra: skipped visibly where it is missing
     c, o = vtk.vtkColorTransferFunction(), vtk.vtkPiecewiseFunction()
     c.SetScaleToLog10()
     o.SetUseLogScale(True)
@@ -170,10 +164,7 @@ def test_pvti_is_placed_as_vtks_reader_places_it(tmp_path):
     with pytest.warns(UserWarning, match=r"its Direction \(-1 0 0 0 1 0 0 0 1, from the .pvti\) is not applied"):
         scan = read_scan(path)
     assert np.allclose(_voxel_centre_lps(scan, (1, 0, 0)), (1.5, 2, 3), atol=1e-12)
-    try:
-        import vtk
-    except ModuleNotFoundError:
-        return
+    vtk = pytest.importorskip("vtk")  # in the [test] extra: skipped visibly where it is missing
     from vtk.util.numpy_support import numpy_to_vtk
 
     im = vtk.vtkImageData()
@@ -259,10 +250,7 @@ def test_lab_ciede2000_colour_space_is_followed_as_vtk(tmp_path):
                                     "RGBPoints": [0, 0.23, 0.299, 0.754, 1, 0.706, 0.016, 0.150]}])
                  ).eval_ref(np.array([0.0, 1e-5]))
     assert np.allclose(rgb[0], [0.23, 0.299, 0.754]) and np.allclose(rgb[1], [0.25, 0.3125, 0.75], atol=1e-3), rgb
-    try:
-        import vtk
-    except ModuleNotFoundError:
-        return
+    vtk = pytest.importorskip("vtk")  # in the [test] extra: skipped visibly where it is missing
     from rcq.scan import vtkcurves
 
     rng = np.random.default_rng(7)
