@@ -103,23 +103,35 @@ def _store(color, alpha, bits: int, encoding: str):
     and read back as k / (2^M - 1) (so 0 and 1 are exact; the smallest
     nonzero value is 1 / (2^M - 1)). With ``sqrt`` encoding the opacity's
     square root is stored and its square used: the smallest nonzero opacity
-    becomes 1 / (2^M - 1)^2 (report, section 3.4). Colours above 1 (specular
-    highlights) saturate.
+    becomes 1 / (2^M - 1)^2 (report, section 3.4). Colours above 1 (shading
+    by lights brighter than 1, highlights) keep their M fractional bits and
+    get the integer bits they need, ceil(log2 of the largest colour), as the
+    fixed-point colour buffer's headroom does (``rcq.renderer.colour_bound``):
+    clipped at 1 per channel, an orange lit by irradiance 3 turned grey. The
+    codes are formed in float64 (x (2^M - 1) exact for a float32 x), so they
+    stay exact for colours past 2^(24 - M).
     """
+    F = dr.float64_array_t(mi.Float)
     levels = float(2**bits - 1)
-    q = lambda v: dr.floor(dr.clip(v, 0.0, 1.0) * levels + 0.5) / levels  # noqa: E731
-    color = mi.Color3f(q(color[0]), q(color[1]), q(color[2]))
-    alpha = dr.square(q(dr.sqrt(alpha))) if encoding == "sqrt" else q(alpha)
+
+    def q(v, top):
+        y = dr.clip(F(v), 0.0, top) * levels
+        k = dr.floor(y)
+        return mi.Float(dr.select(y - k >= 0.5, k + 1.0, k) / levels)
+
+    color = mi.Color3f(*(q(color[j], dr.inf) for j in range(3)))
+    alpha = dr.square(q(dr.sqrt(alpha), 1.0)) if encoding == "sqrt" else q(alpha, 1.0)
     return color, alpha
 
 
 def store_ref(rgb, alpha, bits: int, encoding: str):
-    """float64 twin of :func:`_store` (inputs float32-rounded, as the kernel sees them)."""
-    levels = float(2**bits - 1)
-    q = lambda v: np.floor(np.clip(v, 0.0, 1.0) * levels + 0.5) / levels  # noqa: E731
-    rgb = q(np.asarray(rgb, dtype=np.float32).astype(np.float64))
+    """float64 twin of :func:`_store` (inputs float32-rounded, as the kernel sees them): colours
+    unbounded above, opacities at most 1."""
+    levels = 2**bits - 1
+    q = lambda v, top: np.floor(np.clip(v, 0.0, top) * levels + 0.5) / levels  # noqa: E731
+    rgb = q(np.asarray(rgb, dtype=np.float32).astype(np.float64), np.inf)
     a32 = np.asarray(alpha, dtype=np.float32).astype(np.float64)
-    alpha = q(np.sqrt(a32)) ** 2 if encoding == "sqrt" else q(a32)
+    alpha = q(np.sqrt(a32), 1.0) ** 2 if encoding == "sqrt" else q(a32, 1.0)
     return rgb, alpha
 
 
