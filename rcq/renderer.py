@@ -565,22 +565,6 @@ class VolumeRenderer:
             raise OptionError("raycast: every volume is rendered in physical mode or every one with a TF; "
                               + ", ".join(f"{k!r} {'physical' if v else 'TF'}" for k, v in modes.items()))
 
-    def _check_fixed_background(self, scene) -> None:
-        """Fixed point back to front starts its N-bit buffer, whose values lie in [0, 1], from the environment
-        seen behind the volume (rcq.optics.composite.fixed): an environment brighter than 1 would be clipped
-        to 1 there, silently (front to back adds it after the buffer, in float). Refused, naming what to
-        change."""
-        opts = self.options
-        if not (opts.accumulation_bits > 0 and opts.compositing == "back_to_front" and not opts.hide_emitters):
-            return
-        top = environment_bound(scene)
-        if top > 1.0:
-            raise OptionError(
-                f"raycast: accumulation_bits={opts.accumulation_bits} with compositing='back_to_front' starts the "
-                f"fixed-point buffer (values in [0, 1]) from the environment, whose radiance here reaches {top:g}: "
-                "it would be clipped to 1; use compositing='front_to_back' (the environment added after the "
-                "buffer), hide_emitters=true, or an environment of radiance at most 1")
-
     def _tf_key(self, g: Grid) -> str:
         """The id ``volume_tf`` gives ``g``'s TF under: that of whichever of its shapes it names (a medium in
         several shapes is one volume), else its first shape's."""
@@ -724,7 +708,6 @@ class VolumeRenderer:
         """One plan per volume (its own TF from ``volume_tf``, its own caches), sharing one compositor."""
         grids = self.grids(scene)
         self._check_volume_tf(grids)  # again: set_options may have changed volume_tf since the grids were read
-        self._check_fixed_background(scene)
         lights, view = self._lights_and_view(scene)
         behind = self.behind(scene, grids)
         if len(grids) == 1:
@@ -746,16 +729,22 @@ class VolumeRenderer:
         """Fixed point: the colour buffer gets the integer bits that the brightest sample colour needs
         (:func:`colour_bound`), so that shaded colours above 1 keep their hue and brightness (each channel
         was clipped to 1: a light of irradiance 3 turned an orange (1, 0.5, 0.25) grey, 0.94 at 12 bits);
-        beyond 2^MAX_HEADROOM (a point light in the box) the channels are clipped there, with a warning."""
-        if not self.options.accumulation_bits:
+        beyond 2^MAX_HEADROOM (a point light in the box) the channels are clipped there, with a warning.
+        Back to front the buffer starts from the environment seen behind the volume: its radiance counts
+        too (it was refused above 1, the buffer then holding [0, 1])."""
+        opts = self.options
+        if not opts.accumulation_bits:
             return plans
         lit = [self.scattering(scene, p.grid) if p.source is not None else None for p in plans]
         env = environment_bound(scene) if any(sc is not None and sc.environment for sc in lit) else 0.0
         bound = max(colour_bound(p, self._volume_lights(p.grid, lights), env) for p in plans)
-        m = composite.fixed.headroom_for(bound)
-        if bound > 2.0 ** composite.fixed.MAX_HEADROOM:
-            warnings.warn(f"raycast: accumulation_bits={self.options.accumulation_bits}: a sample's colour can "
-                          f"reach {bound:g} here (a point light on or in the volume's box?), more than the "
+        seen = opts.compositing == "back_to_front" and not opts.hide_emitters
+        behind = environment_bound(scene) if seen else 0.0
+        m = composite.fixed.headroom_for(max(bound, behind))
+        if max(bound, behind) > 2.0 ** composite.fixed.MAX_HEADROOM:
+            what = (f"a sample's colour can reach {bound:g} here (a point light on or in the volume's box?)"
+                    if bound >= behind else f"the environment behind the volume reaches {behind:g}")
+            warnings.warn(f"raycast: accumulation_bits={opts.accumulation_bits}: {what}, more than the "
                           f"fixed-point buffer's largest range 2^{composite.fixed.MAX_HEADROOM}: channels above "
                           "it are clipped; use accumulation_bits=0 (float)", stacklevel=4)
         for p in plans:

@@ -459,45 +459,4 @@ def test_jitter_below_one_sample_per_voxel_on_a_uniform_slab(bits):
     assert np.abs(img[..., :3] - (C0 * (1 - T) + BG * T)).max() < (1e-6 if bits == 0 else 5 * 2.0**-12)
 
 
-# --------------------------------------------------------------------------
-# fixed point back to front with an environment brighter than 1
-
-
-def _root_cause(exc):
-    while exc.__cause__ is not None or exc.__context__ is not None:
-        exc = exc.__cause__ or exc.__context__
-    return exc
-
-
-def test_fixed_point_back_to_front_refuses_an_environment_brighter_than_one():
-    """A uniform slab (8 voxels of opacity 0.1) in front of a ``constant`` environment of radiance
-    (5, 3, 0.5), 8-bit fixed point.
-
-    User's steps: ``mi.load_dict`` with ``accumulation_bits=8``, ``compositing=back_to_front``;
-    ``mi.render``. Before: the image was (1.0, 0.719, 0.359) against front to back's (2.734, 1.586, 0.361)
-    and float's (2.722, 1.576, 0.358): back to front starts the N-bit buffer, whose values lie in [0, 1],
-    from the environment, which was clipped to 1 silently. After: an OptionError naming
-    ``accumulation_bits``, ``compositing`` and the environment's radiance (5) and what to change; front
-    to back (the environment added after the buffer) still renders within 0.02 of float, and
-    ``hide_emitters`` or an environment of radiance 1 back to front render.
-    """
-    from rcq.errors import OptionError
-
-    def scene(**integ):
-        d = _scene(_profile(np.full(8, 5.0)), {"tf": "linear", "tf_points": _flat_tf(0.1), **integ})
-        d["env"]["radiance"]["value"] = [5.0, 3.0, 0.5]
-        return d
-
-    with pytest.raises(Exception) as info:
-        _render(scene(accumulation_bits=8, compositing="back_to_front"))
-    err = _root_cause(info.value)
-    assert isinstance(err, OptionError)
-    assert "accumulation_bits=8" in str(err) and "back_to_front" in str(err) and "reaches 5" in str(err)
-    _, fixed = _render(scene(accumulation_bits=8))
-    _, ref = _render(scene())
-    assert np.abs(fixed - ref)[..., :3].max() < 0.02
-    _, hidden = _render(scene(accumulation_bits=8, compositing="back_to_front", hide_emitters=True))
-    assert np.all(np.isfinite(hidden))
-    d = scene(accumulation_bits=8, compositing="back_to_front")
-    d["env"]["radiance"]["value"] = [1.0, 0.8, 0.6]
-    assert np.all(np.isfinite(_render(d)[1]))
+# (fixed point back to front before an environment brighter than 1: rendered now, tests/test_review43.py)

@@ -68,3 +68,58 @@ def test_stored_colours_above_one_match_the_twin():
         assert np.abs(np.round(kg) - np.round(kr)).max() <= 1
         assert np.mean(np.round(kg) != np.round(kr)) < 1e-3
         assert ref[..., :3].max() > 3.0 and got[..., :3].max() > 3.0
+
+
+# --------------------------------------------------------------------------
+# 2. fixed point back to front in front of an environment brighter than 1
+
+
+def _slab_env(env, **integ):
+    from test_review36 import _flat_tf, _profile, _scene
+
+    d = _scene(_profile(np.full(8, 5.0)), {"tf": "linear", "tf_points": _flat_tf(0.1), "samples_per_voxel": 1.0,
+                                           **integ})
+    d["env"]["radiance"]["value"] = list(env)
+    return d
+
+
+@pytest.mark.parametrize("bits", [4, 8, 12])
+@pytest.mark.parametrize("rounding", ["nearest", "truncate"])
+def test_fixed_point_back_to_front_starts_from_an_environment_brighter_than_one(bits, rounding):
+    """A uniform slab (8 voxels of opacity 0.1, colour (1, 0.5, 0.25), f = 1) in front of a ``constant``
+    environment of radiance (5, 3, 0.5), fixed point back to front.
+
+    User's steps: ``mi.load_dict`` with ``accumulation_bits=8``, ``compositing="back_to_front"``;
+    ``mi.render``. Before: an OptionError (the buffer held [0, 1]; before that refusal the environment was
+    clipped to 1: (1.0, 0.719, 0.359) against float's (2.722, 1.576, 0.358)). After: the buffer gets the
+    environment's integer bits (3: values up to 8) and renders the integer twin's value bit for bit, e.g.
+    (2.699, 1.5625, 0.359) at 8 bits nearest, within 0.025 of float (12 bits: 0.0017).
+    """
+    from test_review36 import C0, _render
+
+    from rcq.optics.composite.twins import composite_int_ref
+
+    env = (5.0, 3.0, 0.5)
+    _, img = _render(_slab_env(env, accumulation_bits=bits, rounding=rounding, compositing="back_to_front"))
+    want, _ = composite_int_ref([[C0] * 8], [[float(np.float32(0.1))] * 8], env, compositing="back_to_front",
+                                accumulation_bits=bits, rounding=rounding, headroom=3)
+    assert np.array_equal(img[..., :3], np.broadcast_to(want[0], img[..., :3].shape))
+    _, ref = _render(_slab_env(env, compositing="back_to_front"))
+    assert np.abs(img - ref)[..., :3].max() < {4: 0.6, 8: 0.03, 12: 2e-3}[bits]
+    assert img[..., 0].min() > 1.5  # not clipped at 1
+
+
+def test_fixed_point_back_to_front_warns_of_an_environment_past_its_range():
+    """An environment of radiance 1e8 (past 2^24, the buffer's largest range): rendered with a warning
+    naming it; front to back (the environment added after the buffer in float) renders it without."""
+    from test_review36 import _render
+
+    with pytest.warns(UserWarning, match="environment behind the volume reaches 1e\\+08.*largest range 2\\^24"):
+        _, img = _render(_slab_env((1e8, 1.0, 1.0), accumulation_bits=8, compositing="back_to_front"))
+    assert np.all(np.isfinite(img))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, ftb = _render(_slab_env((1e8, 1.0, 1.0), accumulation_bits=8))
+    assert ftb[..., 0].min() > 1e7
