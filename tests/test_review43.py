@@ -123,3 +123,41 @@ def test_fixed_point_back_to_front_warns_of_an_environment_past_its_range():
         warnings.simplefilter("error")
         _, ftb = _render(_slab_env((1e8, 1.0, 1.0), accumulation_bits=8))
     assert ftb[..., 0].min() > 1e7
+
+
+# --------------------------------------------------------------------------
+# 3. LinearTF.eval_ref takes the kernel's float32 positions
+
+
+def test_linear_tf_twin_jumps_where_float32_positions_tie():
+    """``LinearTF([[0, red, 0.1], [1, red, 0.1], [1.0000000000000002, green, 0.6], [2, green, 0.6]])`` built in
+    code: points 2 and 3 round to one float32 value (1.0), so the kernel jumps there to green.
+
+    User's steps: build that TF, compare ``tf.eval`` with ``tf.eval_ref`` (or ``march_ref`` with a render).
+    Before: at v = 1 the kernel gave green (0, 1, 0), opacity 0.6, the twin (float64 positions, a ramp one
+    float64 ulp wide) red (1, 0, 0), 0.1. After: the tied positions take their float32 value in the twin
+    too (the others stay float64), green 0.6; elsewhere the two agree to float32 rounding, also at v one
+    float32 below the tie and at the ends, infinities and
+    NaN as before. (XML/CLI/file input with such ties is refused: tests/test_review37.py.)"""
+    from rcq.optics.transfer import LinearTF
+
+    x1 = float(np.nextafter(1.0, 2.0))
+    tf = LinearTF([[0, 1, 0, 0, 0.1], [1, 1, 0, 0, 0.1], [x1, 0, 1, 0, 0.6], [2, 0, 1, 0, 0.6]])
+    below = float(np.nextafter(np.float32(1), np.float32(0)))
+    v = np.array([-np.inf, -1.0, 0.0, 0.5, below, 1.0, 1.5, 2.0, 3.0, np.inf], dtype=np.float32)
+    c, a = tf.eval(mi.Float(v))
+    rgb, alpha = tf.eval_ref(v.astype(np.float64))
+    np.testing.assert_allclose(rgb, np.array(c, dtype=np.float64).T, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(alpha, np.array(a, dtype=np.float64), rtol=0, atol=1e-6)
+    assert tuple(rgb[5]) == (0.0, 1.0, 0.0) and alpha[5] == 0.6
+    assert np.all(np.isnan(tf.eval_ref(np.array([np.nan]))[1]))
+    # a tie of more than two points, and a one-point TF: still the kernel's
+    x2 = float(np.nextafter(x1, 2.0))
+    tf3 = LinearTF([[0, 0, 0, 0, 0], [1, 1, 0, 0, 0.2], [x1, 0, 1, 0, 0.4], [x2, 0, 0, 1, 0.8], [2, 1, 1, 1, 1.0]])
+    v = np.float32([0.25, below, 1.0, 1.25, 2.0])
+    np.testing.assert_allclose(tf3.eval_ref(v.astype(np.float64))[1], np.array(tf3.eval(mi.Float(v))[1]), atol=1e-6)
+    one = LinearTF([[0.5, 0.2, 0.3, 0.4, 0.5]])
+    rgb, alpha = one.eval_ref(np.array([-1.0, 0.5, 2.0]))
+    assert np.all(rgb == [0.2, 0.3, 0.4]) and np.all(alpha == 0.5)
+    rgb, alpha = tf.eval_ref(0.5)  # a scalar: rgb (3,), alpha a 0-d value
+    assert rgb.shape == (3,) and np.ndim(alpha) == 0

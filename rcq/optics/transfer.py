@@ -126,11 +126,11 @@ def check_float32_distinct(values, name: str) -> None:
     """OptionError naming ``name`` and the two points where increasing float64 ``values`` round to the
     same float32 value: the kernel compares samples with the float32 positions, so it would jump from the
     first point's segment to the second's there (a value equal to the first point takes the second's
-    colour), while the float64 twin takes the segment between them (measured at v = 1 of points 1 and
-    1.00000001: (0.0006, 0.9998, 0.0003) against the twin's (0.957, 0.301, 0.215)). Refused where a user
-    writes the values (``tf_points``, a TF file, ``integrator.tf_points_value``), as equal values are: a
-    :class:`LinearTF` built in code keeps such a tie as the kernel's jump (``lookup_arrays`` guards its
-    zero span)."""
+    colour), which the user writing two distinct values did not mean (measured at v = 1 of points 1 and
+    1.00000001: (0.0006, 0.9998, 0.0003) where the float64 ramp between them gives (0.957, 0.301, 0.215)).
+    Refused where a user writes the values (``tf_points``, a TF file, ``integrator.tf_points_value``), as
+    equal values are: a :class:`LinearTF` built in code keeps such a tie as the kernel's jump
+    (``lookup_arrays`` guards its zero span; :meth:`LinearTF.eval_ref` jumps there too)."""
     x = np.asarray(values, dtype=np.float64)
     with np.errstate(over="ignore"):
         f = x.astype(np.float32)
@@ -301,11 +301,32 @@ class LinearTF:
 
     # -- float64 twin -----------------------------------------------------
     def eval_ref(self, v):
-        """NumPy float64: ``(rgb (..., 3), alpha (...))`` at values ``v``."""
+        """NumPy float64: ``(rgb (..., 3), alpha (...))`` at values ``v``. Where consecutive positions of a TF
+        built in code round to one float32 value (which the kernel compares with), both take that value: the
+        TF jumps there to the later point's segment (a value at the tie takes it), as the kernel's does (the
+        float64 ramp between them, one float64 ulp wide, gave red at v = 1 of points 1 and
+        1.0000000000000002 where the kernel gave green). Other positions stay float64."""
         v = np.asarray(v, dtype=np.float64)
         x = self.points[:, 0]
-        rgb = np.stack([np.interp(v, x, self.points[:, j]) for j in (1, 2, 3)], axis=-1)
-        return rgb, np.interp(v, x, self.points[:, 4])
+        with np.errstate(over="ignore"):
+            x32 = x.astype(np.float32)
+        tie = np.diff(x32) == 0
+        if not tie.any():
+            rgb = np.stack([np.interp(v, x, self.points[:, j]) for j in (1, 2, 3)], axis=-1)
+            return rgb, np.interp(v, x, self.points[:, 4])
+        x = x.copy()
+        at = np.r_[tie, False] | np.r_[False, tie]
+        x[at] = x32[at]
+        y = self.points[:, 1:]
+        K = x.size
+        k = np.searchsorted(x, v, side="right") - 1  # the last point at or below v: -1 below the first
+        j = np.clip(k, 0, K - 2)
+        mid = (k >= 0) & (k < K - 1)  # x_k <= v < x_(k+1): a segment of positive width
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.where(mid, (v - x[j]) / (x[j + 1] - x[j]), 0.0)
+        out = np.where(mid[..., None], y[j] + t[..., None] * (y[j + 1] - y[j]), y[np.clip(k, 0, K - 1)])
+        out = np.where(np.isnan(v)[..., None], np.nan, out)
+        return out[..., :3], out[..., 3]
 
     def to_json(self) -> dict:
         return {"type": "linear", "points": self.points.tolist()}
