@@ -161,3 +161,46 @@ def test_linear_tf_twin_jumps_where_float32_positions_tie():
     assert np.all(rgb == [0.2, 0.3, 0.4]) and np.all(alpha == 0.5)
     rgb, alpha = tf.eval_ref(0.5)  # a scalar: rgb (3,), alpha a 0-d value
     assert rgb.shape == (3,) and np.ndim(alpha) == 0
+
+
+# --------------------------------------------------------------------------
+# 4. rcq.composite back to front in fixed point before a background brighter than 1
+
+
+@pytest.mark.parametrize("bits", [1, 2, 4, 8, 12])
+@pytest.mark.parametrize("rounding", ["nearest", "truncate"])
+def test_composite_back_to_front_fixed_point_keeps_a_background_above_one(bits, rounding):
+    """``rcq.composite(c, a, background, compositing="back_to_front", accumulation_bits=N)`` with a
+    background above 1 (the library's own API, which checks colours in [0, 1] but any background >= 0).
+
+    User's steps: ``rcq.composite(np.full((1, 4, 3), 0.5), np.full((1, 4), 0.25), [3, 1.5, 0.25],
+    compositing="back_to_front", accumulation_bits=8)``. Before: (0.660, 0.660, 0.422), the background
+    clipped silently to 1 per channel, against float's (1.291, 0.816, 0.421) and fixed front to back's
+    (1.293, 0.818, 0.423). After: (1.293, 0.816, 0.422): the buffer's colours get the background's integer
+    bits, and the integer twin (its default headroom, the fewest bits holding the background) agrees bit
+    for bit on hard inputs (grid values, ties, 0, 1, backgrounds of exactly 1, 2 and 4, and 7.3); a
+    background past 2^24 is refused, naming it.
+    """
+    import rcq
+    from rcq.errors import OptionError
+    from rcq.optics.composite.twins import composite_int_ref
+
+    rng = np.random.default_rng(bits)
+    one = 2**bits
+    pick = [rng.integers(0, one + 1, (6, 5, 4)) / one, (rng.integers(0, one, (6, 5, 4)) + 0.5) / one,
+            rng.choice([0.0, 1.0, 1.0 / one], (6, 5, 4)), rng.uniform(0, 1, (6, 5, 4))]
+    v = np.choose(rng.integers(0, 4, (6, 5, 4)), pick)
+    c, a = v[..., :3], v[..., 3]
+    bg = np.array([[3.0, 1.5, 0.25], [1.0, 2.0, 4.0], [7.3, 0.0, 1.0], [0.5, 0.5, 0.5], [4.0, 4.0, 4.0],
+                   [2.0 + 1.0 / one, 1.0 + 0.5 / one, 0.75]])
+    got, A = rcq.composite(c, a, bg, compositing="back_to_front", accumulation_bits=bits, rounding=rounding)
+    want, _ = composite_int_ref(c, a, bg, compositing="back_to_front", accumulation_bits=bits, rounding=rounding)
+    np.testing.assert_array_equal(got, want)
+    assert A is None
+    flt, _ = rcq.composite(c, a, bg, compositing="back_to_front")
+    assert np.abs(got - flt).max() <= len(a[0]) * 2.0 ** -bits + 2.0 ** -bits  # a code per step and the start
+    got, _ = rcq.composite(np.full((1, 4, 3), 0.5), np.full((1, 4), 0.25), [3, 1.5, 0.25],
+                           compositing="back_to_front", accumulation_bits=bits, rounding=rounding)
+    assert abs(got[0, 0] - 1.291) < 8 * 2.0 ** -bits
+    with pytest.raises(OptionError, match="'background' reaches 2e\\+07.*2\\^24"):
+        rcq.composite(c[:1], a[:1], [2e7, 0, 0], compositing="back_to_front", accumulation_bits=bits)

@@ -121,13 +121,26 @@ def composite(colors, alphas, background=None, *, compositing: str = "front_to_b
         (``1 - T`` of a float32 T would lose it). In fixed
         point, C and A are the buffer's values :math:`k/2^N`, exact in
         float64; front to back, the background is added in float64,
-        ``C + (1 - A) * background``.
+        ``C + (1 - A) * background``; back to front, it starts the buffer,
+        whose colours get the integer bits a background above 1 needs (up to
+        2^24; beyond, refused).
     """
     c, a, bg = check_inputs(colors, alphas, background, compositing, accumulation_bits, rounding)
     _ensure_variant()
     rays, n = a.shape
     fixed = bool(accumulation_bits)
     comp = make(compositing, int(accumulation_bits), rounding, 0.0, True)
+    if fixed and comp.reverse and bg is not None:
+        # back to front the buffer starts from the background: its integer bits hold it (it was clipped to 1)
+        from rcq.optics.composite.fixed import MAX_HEADROOM, headroom_for
+
+        top = float(bg.max())
+        if top > 2.0**MAX_HEADROOM:
+            raise OptionError(f"composite: 'background' reaches {top:g}, beyond the fixed-point buffer's largest "
+                              f"range 2^{MAX_HEADROOM} (back to front it starts the buffer): use "
+                              "compositing='front_to_back' (the background added after the buffer, in float64) "
+                              "or accumulation_bits=0")
+        comp.headroom = headroom_for(top)
     F, dtype = (dr.float64_array_t(mi.Float), np.float64) if fixed else (mi.Float, np.float32)
     bg_dr = None
     if bg is not None and comp.reverse:

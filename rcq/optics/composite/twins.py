@@ -71,7 +71,7 @@ def _write(x: Fraction, bits: int, rounding: str, top: int = 1) -> Fraction:
 
 
 def composite_int_ref(colors, alphas, background=None, *, compositing: str = "front_to_back",
-                      accumulation_bits: int = 8, rounding: str = "nearest", headroom: int = 0):
+                      accumulation_bits: int = 8, rounding: str = "nearest", headroom: int | None = None):
     r"""Integer twin of :func:`rcq.composite` in fixed point: the report's section 3 on exact rationals.
 
     Every value is a :class:`~fractions.Fraction` :math:`k/2^N`. Each input
@@ -100,7 +100,10 @@ def composite_int_ref(colors, alphas, background=None, *, compositing: str = "fr
         headroom: m, the colour buffer's integer bits: colours (and the
             back-to-front background) are coded clamped to :math:`2^m`
             and the colour buffer saturates there, the opacity at 1 (the
-            renderer's shaded colours above 1: ``FixedFrontToBack``).
+            renderer's shaded colours above 1: ``FixedFrontToBack``). None:
+            as :func:`rcq.composite` takes it, 0, or back to front the
+            fewest that hold the background (the smallest m with
+            :math:`2^m` at least its largest channel).
 
     Returns:
         ``(C (rays, 3), A (rays,) or None)`` as float64 arrays of the
@@ -116,7 +119,6 @@ def composite_int_ref(colors, alphas, background=None, *, compositing: str = "fr
         raise OptionError(f"composite_int_ref: 'accumulation_bits' must be an integer from 1 to 32 "
                           f"(got {accumulation_bits!r})")
     bits = int(accumulation_bits)
-    top = 2 ** int(headroom)
     q = lambda x: Fraction(code(x, bits, rounding), 2**bits)  # noqa: E731
     qc = lambda x: Fraction(code(x, bits, rounding, top), 2**bits)  # noqa: E731
     R = lambda x: _write(x, bits, rounding)  # noqa: E731
@@ -124,6 +126,13 @@ def composite_int_ref(colors, alphas, background=None, *, compositing: str = "fr
     rays = len(alphas)
     if background is not None and np.ndim(background) == 1:
         background = [background] * rays
+    if headroom is None:
+        headroom = 0
+        if compositing == "back_to_front" and background is not None:
+            largest = max(_exact(x) for row in background for x in row)
+            while 2**headroom < largest:
+                headroom += 1
+    top = 2 ** int(headroom)
     C_out = np.zeros((rays, 3))
     A_out = np.zeros(rays)
     for r in range(rays):
