@@ -271,7 +271,10 @@ _ENV_MAX: dict[int, float] = {}
 
 def environment_bound(scene) -> float:
     """The environment emitter's largest radiance (0 without one): a ``constant``'s radiance, an ``envmap``'s
-    largest texel times its ``scale``; another emitter's largest radiance over 64^2 directions (an estimate)."""
+    largest texel times its ``scale``; another emitter's (``sunsky``) the largest radiance over 64^2 uniform
+    directions and the 64^2 directions its own ``sample_direction`` draws from stratified points (an
+    estimate: uniform directions alone missed the sun's disc, 0.34 for sunsky's default sky where its sun
+    has 21419, so the fixed-point buffer's integer bits and error_target's factor took the sky's)."""
     env = scene.environment()
     if env is None:
         return 0.0
@@ -291,10 +294,16 @@ def environment_bound(scene) -> float:
     u, v = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n)
     z, phi = 1.0 - 2.0 * u.ravel(), 2.0 * np.pi * v.ravel()
     r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-    si = dr.zeros(mi.SurfaceInteraction3f, n * n)
-    si.wi = -mi.Vector3f(r * np.cos(phi), r * np.sin(phi), z)
-    si.t = dr.inf
-    return float(np.max(np.asarray(env.eval(si), np.float64)))
+    uniform = mi.Vector3f(r * np.cos(phi), r * np.sin(phi), z)
+    # where the emitter puts its energy: a small bright disc (the sun) that a uniform grid of directions misses
+    ds, _ = env.sample_direction(dr.zeros(mi.Interaction3f, n * n), mi.Point2f(u.ravel(), v.ravel()))
+    top = 0.0
+    for d in (uniform, ds.d):
+        si = dr.zeros(mi.SurfaceInteraction3f, n * n)
+        si.wi = -d
+        si.t = dr.inf
+        top = max(top, float(np.max(np.asarray(env.eval(si), np.float64))))
+    return top
 
 
 def _rated_skipper(grid: Grid, opts: RaycastOptions, rgba, table, behind: float = 0.0) -> Skipper:
