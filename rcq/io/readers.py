@@ -50,6 +50,7 @@ from __future__ import annotations
 import os
 import re
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -674,7 +675,27 @@ def _read_multiframe_series(folder: str, files, member: str | None, volume: int 
         raise SceneError(f"DICOM series in {folder!r} is {len(files)} enhanced multi-frame files, one volume: "
                          "'volume' (--volume) picks one volume of a 4D series (or file); leave it out, or give one "
                          "of its files to read that file alone")
-    parts = [_read_series_files(folder, [f], None, None) for f in files]
+    # each part read in turn into one array of all the frames (their counts from the headers), then dropped:
+    # the volume held about once (np.concatenate of the parts held it twice: the parts and the result)
+    counts = [_frame_count(f) for f in files]
+    data, parts, at = None, [], 0
+    for f in files:
+        part = _read_series_files(folder, [f], None, None)
+        n = part.data.shape[0]
+        parts.append(SimpleNamespace(origin=part.origin, direction=part.direction, spacing=part.spacing,
+                                     shape_xyz=part.shape_xyz, padding=part.padding, start=at))
+        if data is None:
+            data = np.empty((max(sum(counts), n),) + part.data.shape[1:], part.data.dtype)
+        if part.data.shape[1:] == data.shape[1:]:  # else refused below, naming the part
+            if np.result_type(data.dtype, part.data.dtype) != data.dtype:  # parts of other types (rare)
+                data = data.astype(np.result_type(data.dtype, part.data.dtype))
+            if at + n > data.shape[0]:  # a header's frame count short of the frames read (rare)
+                data = np.concatenate([data[:at], np.empty((at + n - data.shape[0],) + data.shape[1:], data.dtype),
+                                       data[at:]])
+            data[at:at + n] = part.data
+        at += n
+        del part
+    data = data[:at]
     normal = parts[0].direction[:, 2]
     order = sorted(range(len(parts)), key=lambda k: float(np.dot(parts[k].origin, normal)))
     parts, names = [parts[k] for k in order], [os.path.basename(files[k]) for k in order]
@@ -683,7 +704,7 @@ def _read_multiframe_series(folder: str, files, member: str | None, volume: int 
     why = None
     for prev, part, name in zip(parts, parts[1:], names[1:], strict=False):
         gap = part.origin - (prev.origin + prev.direction[:, 2] * prev.spacing[2] * prev.shape_xyz[2])
-        if part.data.shape[1:] != first.data.shape[1:] or not np.allclose(part.spacing, first.spacing, rtol=1e-4) \
+        if part.shape_xyz[:2] != first.shape_xyz[:2] or not np.allclose(part.spacing, first.spacing, rtol=1e-4) \
                 or not np.allclose(part.direction, first.direction, atol=1e-4):
             why = f"{name!r} differs from {names[0]!r} in its frame size, spacing or orientation"
         elif np.linalg.norm(gap) > 1e-3 * step + 1e-4:
@@ -695,11 +716,27 @@ def _read_multiframe_series(folder: str, files, member: str | None, volume: int 
             raise SceneError(f"DICOM series in {folder!r} is {len(parts)} enhanced multi-frame files ({listed}) that "
                              f"are not parts of one volume: {why}; rcq renders one 3D volume: give one of the files "
                              f"(rcq render {os.path.join(folder, names[0])})")
-    dtype = np.result_type(*[p.data.dtype for p in parts])
-    data = np.concatenate([p.data.astype(dtype, copy=False) for p in parts], axis=0)
+    _permute_frames(data, [p.start + i for p in parts for i in range(p.shape_xyz[2])])  # in position order
     pads = {p.padding for p in parts}
     return Scan(data=data, spacing=first.spacing, origin=first.origin, direction=first.direction, source=folder,
                 format="dicom", padding=pads.pop() if len(pads) == 1 else None)
+
+
+def _permute_frames(data: np.ndarray, perm) -> None:
+    """``data[i] = data[perm[i]]`` (of the data before) for every frame i, in place: one frame held aside at a
+    time, following the permutation's cycles."""
+    done = [False] * len(perm)
+    for start in range(len(perm)):
+        if done[start] or perm[start] == start:
+            continue
+        held, i = data[start].copy(), start
+        while True:
+            done[i], j = True, perm[i]
+            if j == start:
+                data[i] = held
+                break
+            data[i] = data[j]
+            i = j
 
 
 def _read_series_files(folder: str, files, member: str | None, volume: int | None) -> Scan:

@@ -1,0 +1,77 @@
+r"""Review 46: users' own scans and volume files: enhanced multi-frame DICOM in parts, NIfTI through ITK,
+MetaImage, NRRD, TIFF, raw, odd geometry and values. Each test's docstring says what the user did, what
+happened before and what happens now, with the numbers measured."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tests.test_review33 import _can_measure_peak, _peak_env
+
+_PEAK = r"""
+import gc, sys
+import numpy as np
+from rcq.io.readers import read_scan
+
+def status(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key):
+            return int(line.split()[1]) * 1024
+
+read_scan(sys.argv[2])  # once on a small scan of the same kind: what a first reading loads
+gc.collect()
+open("/proc/self/clear_refs", "w").write("5")  # the peak (VmHWM) from here
+base = status("VmRSS")
+scan = read_scan(sys.argv[1])
+peak = status("VmHWM") - base
+want = np.load(sys.argv[3])
+assert np.array_equal(scan.data, want), "values"
+np.testing.assert_allclose(scan.origin, [10, 20, 30])
+np.testing.assert_allclose(scan.spacing, [0.5, 0.6, 2.0])
+print(peak / scan.data.nbytes)
+"""
+
+
+def test_a_series_of_enhanced_multiframe_parts_is_joined_holding_its_voxels_about_once(tmp_path):
+    r"""A CT exported as one series of 8 Enhanced CT files (10 frames of 192 x 192 each, the parts' files
+    named out of position order), ``rcq render ct/`` on a machine with little memory to spare. Before: every
+    part was read and held, then np.concatenate made the volume of them: the reading peaked at 1.99 times
+    the volume (RSS above what it was, in a fresh process that had read a small series once). Now each part
+    is read into one array of all the frames and dropped, the parts then put in position order in place
+    (one frame held aside): 1.27 times (one part's reading on top: ITK's image and GDCM's buffer). The
+    values and the placement are those of before (the frames in position order, the first's place)."""
+    from tests.test_review38 import _enhanced_parts
+
+    if not _can_measure_peak():
+        pytest.skip("needs Linux's /proc/self/clear_refs (writable) to measure the peak")
+    frames, parts = 10, 8
+    hu = np.random.default_rng(0).integers(-1000, 2000, size=(frames * parts, 192, 192)).astype(np.int16)
+    where = [3, 0, 6, 1, 7, 2, 5, 4]  # part k (file part{k}.dcm) holds the frames of slab where[k]
+    stored = np.concatenate([hu[w * frames:(w + 1) * frames] for w in where])
+    _enhanced_parts(tmp_path / "ct", stored, [30.0 + 2.0 * frames * w for w in where], frames=frames)
+    _enhanced_parts(tmp_path / "small", hu[:4, :8, :8], [30.0, 34.0], frames=2)
+    np.save(tmp_path / "want.npy", hu)
+    out = subprocess.run([sys.executable, "-c", _PEAK, str(tmp_path / "ct"), str(tmp_path / "small"),
+                          str(tmp_path / "want.npy")], cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                         env=_peak_env())
+    assert out.returncode == 0, out.stderr
+    ratio = float(out.stdout.split()[-1])
+    assert ratio < 1.6, ratio
+
+
+def test_frames_are_permuted_in_place_as_indexing_would():
+    r"""The in-place reordering of the joined parts' frames (:func:`rcq.io.readers._permute_frames`) gives
+    what ``data[perm]`` gives, for every permutation of 5 frames (cycles of every length)."""
+    import itertools
+
+    from rcq.io.readers import _permute_frames
+
+    base = np.arange(5 * 2 * 3).reshape(5, 2, 3)
+    for perm in itertools.permutations(range(5)):
+        data = base.copy()
+        _permute_frames(data, list(perm))
+        np.testing.assert_array_equal(data, base[list(perm)])
