@@ -75,3 +75,37 @@ def test_frames_are_permuted_in_place_as_indexing_would():
         data = base.copy()
         _permute_frames(data, list(perm))
         np.testing.assert_array_equal(data, base[list(perm)])
+
+
+def test_a_nifti_pair_is_read_once_its_nan_counted_while_reading(tmp_path):
+    r"""A statistical map saved by SPM as a NIfTI-1 pair (``map.hdr`` + ``map.img``, float32, 160 x 160 x
+    100, 0 outside the brain, one NaN), ``rcq render map.hdr`` (or ``map.img``). Before: ITK read it (its
+    NIfTI reader holds the file's bytes and the image at once), then nibabel read the voxels again to count
+    the NaN that ITK had made 0 (the map held zeros, so the check could not be skipped): the reading peaked at
+    2.76 times the volume. Now the pair's .img is read once into the array, as single .nii files already
+    were, the NaN counted while reading: 1.11 times; the voxels and their type those ITK gives, and the
+    warning names the one NaN at its voxel."""
+    import nibabel as nib
+    import SimpleITK as sitk
+
+    from rcq.io.readers import read_scan
+    from tests.test_review38 import _PEAK as _ITK_PEAK
+
+    d = np.zeros((160, 160, 100), np.float32)
+    d[20:140, 20:140, 10:90] = np.random.default_rng(0).random((120, 120, 80))
+    d[50, 60, 70] = np.nan
+    nib.Nifti1Pair(d, np.diag([0.7, 0.8, 1.2, 1])).to_filename(tmp_path / "map.hdr")
+    nib.Nifti1Pair(d[:8, :8, :4], np.diag([0.7, 0.8, 1.2, 1])).to_filename(tmp_path / "small.hdr")
+    with pytest.warns(UserWarning, match=r"holds 1 NaN voxels \(first at voxel x,y,z=\(50, 60, 70\)\)"):
+        scan = read_scan(str(tmp_path / "map.img"))
+    want = sitk.GetArrayFromImage(sitk.ReadImage(str(tmp_path / "map.hdr")))
+    assert scan.data.dtype == want.dtype and np.array_equal(scan.data, want)
+    np.testing.assert_allclose(scan.spacing, [0.7, 0.8, 1.2], rtol=1e-6)
+    if not _can_measure_peak():
+        pytest.skip("needs Linux's /proc/self/clear_refs (writable) to measure the peak")
+    out = subprocess.run([sys.executable, "-W", "ignore", "-c", _ITK_PEAK, str(tmp_path / "map.hdr"),
+                          str(tmp_path / "small.hdr"), "unused"], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=120, env=_peak_env())
+    assert out.returncode == 0, out.stderr
+    ratio = float(out.stdout.split()[-1])
+    assert ratio < 1.5, ratio

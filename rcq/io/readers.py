@@ -321,12 +321,13 @@ _NIFTI_TYPES = {2: "u1", 4: "i2", 8: "i4", 16: "f4", 64: "f8", 256: "i1", 512: "
 
 
 def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | None:
-    """The voxels of a 3D scalar NIfTI-1 file (``.nii``, ``.nii.gz``), or of volume ``volume`` of a 4D one
-    (its bytes alone; refused from the header where none is given), (z, y, x), read into their array once,
-    as ITK's reader gives them: its type (``reader``: an ImageFileReader that has read the information), NaN
-    and Inf made 0, then ``scl_slope`` (0 taken as 1) and ``scl_inter`` applied in double precision to the
-    voxels as float32 (float64 for float64 voxels). ITK's reader reads the file into a buffer of its own and
-    copies it into the image's: twice the volume at once. Also (NaN count, Inf count, first such voxel x,y,z)
+    """The voxels of a 3D scalar NIfTI-1 file (``.nii``, ``.nii.gz``, or a pair: a ``.hdr`` and its ``.img``),
+    or of volume ``volume`` of a 4D one (its bytes alone; refused from the header where none is given), (z, y,
+    x), read into their array once, as ITK's reader gives them: its type (``reader``: an ImageFileReader that
+    has read the information), NaN and Inf made 0, then ``scl_slope`` (0 taken as 1) and ``scl_inter``
+    applied in double precision to the voxels as float32 (float64 for float64 voxels). ITK's reader reads the
+    file into a buffer of its own and copies it into the image's: twice the volume at once (and nibabel then
+    read a float file again to count its NaN and Inf). Also (NaN count, Inf count, first such voxel x,y,z)
     for the warning. None where the file is not such a one (ITK's reading then stands)."""
     import gzip
 
@@ -340,8 +341,17 @@ def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | 
     if len(head) != 348:
         return None
     order = "<" if int.from_bytes(head[:4], "little") == 348 else ">"
-    if int.from_bytes(head[:4], "little" if order == "<" else "big") != 348 or head[344:348] != b"n+1\0":
-        return None  # not a single-file NIfTI-1 (a pair, Analyze, NIfTI-2): ITK's
+    if int.from_bytes(head[:4], "little" if order == "<" else "big") != 348:
+        return None  # NIfTI-2: not ITK's either
+    voxels, start = path, 348  # a single file: its voxels after its header
+    if head[344:348] == b"ni1\0" and path.lower().endswith(".hdr"):  # a pair (SPM's): its voxels in the .img
+        voxels, start = next((path[:-4] + e for e in (".img", ".IMG") if os.path.isfile(path[:-4] + e)), None), 0
+        if voxels is None:
+            return None  # an .img.gz, or none: ITK's
+        with open(voxels, "rb") as fh:
+            zipped = fh.read(2) == b"\x1f\x8b"
+    elif head[344:348] != b"n+1\0":
+        return None  # Analyze 7.5: ITK's
     dim = np.frombuffer(head, order + "i2", 8, 40)
     datatype = int(np.frombuffer(head, order + "i2", 1, 70)[0])
     slope, inter = (float(v) for v in np.frombuffer(head, order + "f4", 2, 112))
@@ -351,7 +361,7 @@ def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | 
     nd = reader.GetDimension()
     if disk is None or not (np.isfinite(slope) and np.isfinite(inter)) or not 1 <= dim[0] <= 7 \
             or nd not in (3, 4) or (nd == 3 and volume is not None) or reader.GetNumberOfComponents() != 1 \
-            or offset < 348 or offset != int(offset) \
+            or offset < start or offset != int(offset) \
             or [int(d) for d in dim[1:dim[0] + 1]] != list(size) + [1] * (dim[0] - nd):
         return None
     if nd == 4:  # one volume of a time series: its own bytes
@@ -374,7 +384,7 @@ def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | 
     direct = out == disk.newbyteorder("=")  # read straight into the array
     step = max(1, (1 << 18) // max(1, nx * ny))  # slabs of z, 256 Ki voxels: little beside the array
     try:
-        with (gzip.open if zipped else open)(path, "rb") as fh:
+        with (gzip.open if zipped else open)(voxels, "rb") as fh:
             fh.seek(int(offset))
             for z0 in range(0, nz, step):
                 n = min(step, nz - z0)
@@ -1565,7 +1575,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             sitk.ProcessObject.SetGlobalWarningDisplay(False)  # stderr: rcq places NIfTI by nibabel's affine
         fast = None
         try:
-            if low.endswith((".nii", ".nii.gz")):  # read once, not twice as ITK's reader does
+            if low.endswith((".nii", ".nii.gz", ".hdr")):  # read once, not twice as ITK's reader does
                 reader = sitk.ImageFileReader()
                 reader.SetFileName(path)
                 reader.ReadImageInformation()
