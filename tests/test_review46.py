@@ -109,3 +109,39 @@ def test_a_nifti_pair_is_read_once_its_nan_counted_while_reading(tmp_path):
     assert out.returncode == 0, out.stderr
     ratio = float(out.stdout.split()[-1])
     assert ratio < 1.5, ratio
+
+
+def test_a_16_bit_png_target_with_an_icc_profile_is_warned_about_saying_why(tmp_path):
+    r"""A fit target saved as a 16-bit Display P3 PNG (its profile in an iCCP chunk), ``rcq fit scene.xml
+    target.png``; the 8-bit PNG of the same picture is converted to sRGB (Pillow's ImageCms). Pillow's
+    ImageCms cannot convert 16-bit RGB (it has no 16-bit RGB image mode; buildTransform refuses 'I;16' and
+    'RGB;16'), so the 16-bit one is still read as sRGB (a P3 (200, 100, 50) reads as linear (0.578, 0.127,
+    0.032), where the 8-bit one gives (0.679, 0.109, 0.014)). Before: the warning said only that rcq "cannot
+    apply" the profile "here". Now it says why (16 bits a channel, ImageCms converts 8-bit RGB only) and how
+    to have it converted (an 8-bit PNG)."""
+    import struct
+    import zlib
+
+    from PIL import Image
+
+    from rcq.analysis.fit import _read_srgb
+    from tests.test_review32 import P3_D50, _icc_rgb
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    icc = _icc_rgb(*P3_D50, "Display P3 (test)")
+    a = np.zeros((3, 4, 3), np.uint16)
+    a[...] = (200 * 257, 100 * 257, 50 * 257)
+    rows = b"".join(b"\0" + a[y].astype(">u2").tobytes() for y in range(3))
+    (tmp_path / "p3_16.png").write_bytes(
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 4, 3, 16, 2, 0, 0, 0))
+        + chunk(b"iCCP", b"p3\0\0" + zlib.compress(icc)) + chunk(b"IDAT", zlib.compress(rows)) + chunk(b"IEND", b""))
+    with pytest.warns(UserWarning, match=r"Display P3 \(test\)' \(RGB\), which rcq cannot apply here \(the image "
+                                         r"has 16 bits a channel, and Pillow's ImageCms converts 8-bit RGB only"):
+        t16 = _read_srgb(str(tmp_path / "p3_16.png"))
+    Image.fromarray((a // 257).astype(np.uint8)).save(tmp_path / "p3_8.png", icc_profile=icc)
+    with pytest.warns(UserWarning, match="converted to sRGB"):
+        t8 = _read_srgb(str(tmp_path / "p3_8.png"))
+    np.testing.assert_allclose(t16[1, 1], [0.5776, 0.1274, 0.0319], atol=1e-3)
+    np.testing.assert_allclose(t8[1, 1], [0.679, 0.109, 0.014], atol=2e-3)

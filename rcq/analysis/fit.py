@@ -237,9 +237,15 @@ def _to_srgb(path: str, a: np.ndarray, icc: bytes) -> np.ndarray:
         return a
     name = f"{known[1]!r} ({known[2]})" if known else "(unreadable, or Pillow without littlecms)"
     if known is None or known[2] != "RGB" or a.dtype != np.uint8 or a.shape[2] not in (3, 4):
+        why = ("Pillow's ImageCms (littlecms) is missing or cannot read it" if known is None else
+               f"rcq converts RGB profiles only, and this one is {known[2] or 'of no colour space'}"
+               if known[2] != "RGB" else
+               "the image has 16 bits a channel, and Pillow's ImageCms converts 8-bit RGB only (rcq keeps the 16 "
+               "bits rather than round them to 8: save an 8-bit PNG to have it converted)"
+               if a.dtype != np.uint8 else "the image is grey, and the profile is an RGB one")
         warnings.warn(f"fit: target image {path!r} carries the ICC colour profile {name}, which rcq cannot "
-                      "apply here: its pixels are read as sRGB; convert the image to sRGB first (or save an EXR)",
-                      stacklevel=3)
+                      f"apply here ({why}): its pixels are read as sRGB; convert the image to sRGB first (or save "
+                      "an EXR)", stacklevel=3)
         return a
     import io as _io
 
