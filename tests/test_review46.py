@@ -145,3 +145,46 @@ def test_a_16_bit_png_target_with_an_icc_profile_is_warned_about_saying_why(tmp_
         t8 = _read_srgb(str(tmp_path / "p3_8.png"))
     np.testing.assert_allclose(t16[1, 1], [0.5776, 0.1274, 0.0319], atol=1e-3)
     np.testing.assert_allclose(t8[1, 1], [0.679, 0.109, 0.014], atol=2e-3)
+
+
+def _mha(path, fields: dict, data: np.ndarray) -> str:
+    """``data`` ((z, y, x) int16) as a MetaImage ``.mha`` with ``fields`` over a plain 3D header."""
+    head = {"ObjectType": "Image", "NDims": 3, "BinaryData": "True", "BinaryDataByteOrderMSB": "False",
+            "CompressedData": "False", "TransformMatrix": "1 0 0 0 1 0 0 0 1", "Offset": "0 0 0",
+            "ElementSpacing": "1 1 1", "DimSize": " ".join(map(str, data.shape[::-1])), "ElementType": "MET_SHORT",
+            **fields, "ElementDataFile": fields.get("ElementDataFile", "LOCAL")}
+    path.write_bytes("".join(f"{k} = {v}\n" for k, v in head.items()).encode()
+                     + (data.astype("<i2").tobytes() if head["ElementDataFile"] == "LOCAL" else b""))
+    return str(path)
+
+
+def _nrrd(path, fields: dict, body: bytes) -> str:
+    """A NRRD file: its header's ``fields`` then (attached) ``body``."""
+    path.write_bytes(("NRRD0004\n" + "".join(f"{k}: {v}\n" for k, v in fields.items()) + "\n").encode() + body)
+    return str(path)
+
+
+_NRRD = {"type": "short", "dimension": 3, "sizes": "7 6 5", "endian": "little", "encoding": "raw"}
+
+
+def test_a_header_whose_axis_directions_are_not_independent_is_refused_saying_so(tmp_path):
+    r"""A MetaImage whose TransformMatrix gives the x and y axes one direction (``1 0 0 1 0 0 0 0 1``, a
+    matrix written column by column where row by row was meant, or a typo), and a NRRD whose space
+    directions do the same, ``rcq render a.mha``. Before: "could not be read: its header describes 7x6x5
+    voxels (420 bytes) but they could not be read; 'a.mha' holds 420 bytes of voxels: the file is
+    truncated, or its data file missing or short (ITK: 0 0 1)": the last line of ITK's "Bad direction,
+    determinant is 0" (a row of the matrix), and a file that is whole said to be short. Now: its header's
+    axis directions (x: (1, 0, 0), y: (1, 0, 0), z: (0, 0, 1)) are not independent, and which field to
+    correct."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    data = np.arange(5 * 6 * 7, dtype=np.int16).reshape(5, 6, 7)
+    mha = _mha(tmp_path / "a.mha", {"TransformMatrix": "1 0 0 1 0 0 0 0 1"}, data)
+    nrrd = _nrrd(tmp_path / "a.nrrd", {**_NRRD, "space": "left-posterior-superior",
+                                       "space directions": "(0.7,0,0) (0.7,0,0) (0,0,2.5)"}, data.tobytes())
+    for path, field in ((mha, "TransformMatrix"), (nrrd, "space directions")):
+        with pytest.raises(SceneError, match=r"axis directions \(x: \(1, 0, 0\), y: \(1, 0, 0\), z: \(0, 0, 1\); "
+                                             rf"LPS, as ITK reads them\) are not independent .*'{field}'") as err:
+            read_scan(path)
+        assert "truncated" not in str(err.value)

@@ -591,8 +591,9 @@ def _check_data_size(path: str, size, components: int, pixel_id: int) -> None:
                          "sizes, the type or the byte skip); fix the header")
 
 
-def _unreadable(path: str, said: str) -> str:
-    """The message for a file ITK could not read: what its header describes where that much is readable."""
+def _unreadable(path: str, said: str, full: str = "") -> str:
+    """The message for a file ITK could not read (``said``: the last line of its message, ``full`` all of it):
+    what its header describes where that much is readable."""
     import SimpleITK as sitk
 
     reader = sitk.ImageFileReader()
@@ -604,6 +605,16 @@ def _unreadable(path: str, said: str) -> str:
 
         hint = not_xml_hint(path, misnamed=True)  # e.g. a .nii that is gzip-compressed (a .nii.gz renamed)
         return f"scan {path!r} could not be read{hint or ': ' + said}"
+    if "Bad direction" in full:  # ITK's "Bad direction, determinant is 0. Refusing to change direction ...",
+        # its last line a row of the matrix: said as the file being truncated before
+        n = reader.GetDimension()
+        axes = np.array(reader.GetDirection(), dtype=np.float64).reshape(n, n).T  # row k: index axis k's direction
+        listed = ", ".join(f"{'xyzt'[k] if k < 4 else k}: ({', '.join(f'{v:g}' for v in a)})"
+                           for k, a in enumerate(axes))
+        return (f"scan {path!r} could not be read: its header's axis directions ({listed}; LPS, as ITK reads "
+                "them) are not independent (determinant 0: two axes along one line, or an axis of length 0), so "
+                "its voxels have no volume; correct the header's directions (NRRD: 'space directions'; "
+                "MetaImage: 'TransformMatrix', row by row the directions of the x, y and z axes)")
     if "spacing" in said.lower():  # ITK's "Refusing to change spacing from [1, 1, 1] to [0.7, 0.7, 0]"
         return (f"scan {path!r} could not be read: its header's voxel spacing is not positive (ITK: {said}); a "
                 "spacing of 0 (or a header field left empty) gives the voxels no size: correct the header's "
@@ -1590,7 +1601,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                     raise SceneError(f"scan {path!r} carries its own voxel spacing; 'spacing' is for .npy, .vol "
                                      "and raw files") from None
                 return scan
-            raise SceneError(_unreadable(path, said)) from None
+            raise SceneError(_unreadable(path, said, str(exc))) from None
         finally:
             sitk.ProcessObject.SetGlobalWarningDisplay(shown)
         if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
