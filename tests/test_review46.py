@@ -188,3 +188,24 @@ def test_a_header_whose_axis_directions_are_not_independent_is_refused_saying_so
                                              rf"LPS, as ITK reads them\) are not independent .*'{field}'") as err:
             read_scan(path)
         assert "truncated" not in str(err.value)
+
+
+@pytest.mark.parametrize("encoding", ["bzip2", "zrl"])
+def test_a_nrrd_of_an_encoding_itk_does_not_read_is_refused_naming_it(tmp_path, encoding):
+    r"""A NRRD saved by teem with ``unu save -e bz2`` (or NRRD 5's zero-run-length ``zrl``), ``rcq render
+    a.nrrd``. ITK's NrrdIO reads raw, ascii, hex and gzip only. Before: bzip2 was said to be "truncated, or
+    its data file missing or short (ITK: [nrrd] _nrrdEncodingBzip2_read: Sorry, bzip2 encoding not available
+    in NrrdIO)", a whole file; zrl came with NrrdIO's "couldn't parse encoding". Now both name the file's
+    encoding, the four that are read, and how to save it again."""
+    import bz2
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    data = np.arange(5 * 6 * 7, dtype=np.int16).tobytes()
+    path = _nrrd(tmp_path / "a.nrrd", {**_NRRD, "encoding": encoding},
+                 bz2.compress(data) if encoding == "bzip2" else data)
+    with pytest.raises(SceneError, match=rf"'.*a.nrrd' could not be read: its NRRD encoding '{encoding}' is not "
+                                         r"one ITK's NRRD reader takes \(raw, ascii, hex, gzip\)") as err:
+        read_scan(path)
+    assert "truncated" not in str(err.value)

@@ -596,6 +596,11 @@ def _unreadable(path: str, said: str, full: str = "") -> str:
     what its header describes where that much is readable."""
     import SimpleITK as sitk
 
+    enc = re.search(r'Sorry, (\S+) encoding not available|couldn\'t parse encoding "([^"]*)"', full)
+    if enc:  # NrrdIO (ITK's NRRD reader) reads raw, ascii, hex and gzip: a bzip2 file was said to be truncated
+        return (f"scan {path!r} could not be read: its NRRD encoding {enc.group(1) or enc.group(2)!r} is not one "
+                "ITK's NRRD reader takes (raw, ascii, hex, gzip); save it again with one of those (e.g. teem's "
+                "unu save -f nrrd -e gzip, or Slicer, or SimpleITK.WriteImage(img, path, useCompression=True))")
     reader = sitk.ImageFileReader()
     reader.SetFileName(path)
     try:
