@@ -159,8 +159,9 @@ def _mha(path, fields: dict, data: np.ndarray) -> str:
 
 
 def _nrrd(path, fields: dict, body: bytes) -> str:
-    """A NRRD file: its header's ``fields`` then (attached) ``body``."""
-    path.write_bytes(("NRRD0004\n" + "".join(f"{k}: {v}\n" for k, v in fields.items()) + "\n").encode() + body)
+    """A NRRD file: its header's ``fields`` then, attached (``.nrrd``: after a blank line), ``body``."""
+    end = "\n" if str(path).endswith(".nrrd") else ""  # (in a detached header's LIST the blank line is a name)
+    path.write_bytes(("NRRD0004\n" + "".join(f"{k}: {v}\n" for k, v in fields.items()) + end).encode() + body)
     return str(path)
 
 
@@ -209,3 +210,34 @@ def test_a_nrrd_of_an_encoding_itk_does_not_read_is_refused_naming_it(tmp_path, 
                                          r"one ITK's NRRD reader takes \(raw, ascii, hex, gzip\)") as err:
         read_scan(path)
     assert "truncated" not in str(err.value)
+
+
+@pytest.mark.parametrize("kind", ["mhd-list", "mhd-pattern", "nhdr-list", "nhdr-pattern"])
+def test_a_header_naming_one_file_a_slice_with_one_missing_is_refused_naming_it(tmp_path, kind):
+    r"""A MetaImage or NRRD header naming its voxels one slice a file (``ElementDataFile = LIST`` and the
+    names on the lines after it, or a pattern ``s%02d.raw 0 4 1``; NRRD's ``data file:`` the same), one of
+    the five files missing, ``rcq render ct.mhd``. The whole list reads as the volume (checked). Before: the
+    MetaImage said "its header describes 7x6x5 voxels (420 bytes) but they could not be read: the file is
+    truncated, or its data file missing or short (ITK: Reason: No such file or directory)", naming no file
+    (the NRRD gave NrrdIO's "nrrdIoStateDataFileIterNext: couldn't open ... s03.raw (data file 4 of 5)").
+    Now both: "names 5 data files ..., of which 1 does not exist in FOLDER: 's03.raw'"."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    data = np.arange(5 * 6 * 7, dtype=np.int16).reshape(5, 6, 7)
+    for k in range(5):
+        data[k].tofile(tmp_path / f"s{k:02d}.raw")
+    listed = "\n" + "\n".join(f"s{k:02d}.raw" for k in range(5))
+    if kind.startswith("mhd"):
+        names = "LIST" + listed if kind.endswith("list") else "s%02d.raw 0 4 1"
+        path = _mha(tmp_path / "ct.mhd", {"ElementSpacing": "0.7 0.8 2.5", "ElementDataFile": names}, data)
+    else:  # a slice a file: NRRD's sub-dimension 2 after the list's or the pattern's numbers
+        names = "LIST 2" + listed if kind.endswith("list") else "s%02d.raw 0 4 1 2"
+        path = _nrrd(tmp_path / "ct.nhdr", {**_NRRD, "spacings": "0.7 0.8 2.5", "data file": names}, b"")
+    scan = read_scan(path)
+    np.testing.assert_array_equal(scan.data, data)
+    np.testing.assert_allclose(scan.spacing, [0.7, 0.8, 2.5])
+    (tmp_path / "s03.raw").unlink()
+    with pytest.raises(SceneError, match=r"names 5 data files \((LIST|s%02d.raw)\), of which 1 does not exist in "
+                                         r".*: 's03.raw'"):
+        read_scan(path)

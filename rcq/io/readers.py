@@ -1485,7 +1485,9 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
 
 def _check_data_file(path: str) -> None:
     """A detached header (``.mhd``'s ``ElementDataFile``, ``.nhdr``'s ``data file``) whose data file is missing,
-    refused naming it: ITK says only "No such file or directory" (and MetaIO prints a line of its own)."""
+    refused naming it: ITK says only "No such file or directory" (and MetaIO prints a line of its own). So too
+    for a list of files (``LIST``, a slice a file: the names on the lines after it) and a pattern
+    (``slice%03d.raw 1 120 1``: first, last, step), naming the files missing."""
     low = path.lower()
     if low.endswith(".mhd"):
         key = re.compile(r"^\s*ElementDataFile\s*=\s*(.+?)\s*$", re.M)
@@ -1494,14 +1496,36 @@ def _check_data_file(path: str) -> None:
     else:
         return
     with open(path, "rb") as fh:
-        m = key.search(fh.read(1 << 16).decode("latin-1"))
+        text = fh.read(1 << 16).decode("latin-1")
+        m = key.search(text)
+        if m and m.group(1).upper().startswith("LIST") and len(text) == 1 << 16:  # a long list: all its names
+            text += fh.read(64 << 20).decode("latin-1")
     name = m.group(1) if m else ""
-    if not name or name.upper() == "LOCAL" or name.upper().startswith("LIST") or " " in name or "%" in name:
-        return  # inline data, or a list or pattern of files: ITK's to read
-    data = name if os.path.isabs(name) else os.path.join(os.path.dirname(os.path.abspath(path)), name)
-    if not os.path.isfile(data):
+    if name.upper().startswith("LIST"):
+        names = [line.strip() for line in text[m.end():].splitlines() if line.strip()]
+    elif "%" in name:
+        try:
+            fmt, first, last, step = name.split()[:4]
+            first, last, step = int(first), int(last), int(step)
+            names = [fmt % k for k in range(first, last + (1 if step > 0 else -1), step)] if step else []
+        except (ValueError, TypeError):
+            return  # not a pattern this follows: ITK's to read
+    elif not name or name.upper() == "LOCAL" or " " in name:
+        return  # inline data: ITK's to read
+    else:
+        names = [name]
+    folder = os.path.dirname(os.path.abspath(path))
+    where = [n if os.path.isabs(n) else os.path.join(folder, n) for n in names]
+    missing = [n for n, w in zip(names, where, strict=True) if not os.path.isfile(w)]
+    if missing and len(names) == 1:
         raise SceneError(f"scan {path!r} names its data file {name!r}, which does not exist (looked for "
-                         f"{data!r}): put it beside the header or correct the header's file name")
+                         f"{where[0]!r}): put it beside the header or correct the header's file name")
+    if missing:
+        listed = ", ".join(map(repr, missing[:3])) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+        verb = "does" if len(missing) == 1 else "do"
+        raise SceneError(f"scan {path!r} names {len(names)} data files ({name.split()[0]}), of which "
+                         f"{len(missing)} {verb} not exist in {folder!r}: {listed}; put them beside the header or "
+                         "correct the header's file names")
 
 
 def _vtk_array(path: str) -> tuple[str, str | None]:
