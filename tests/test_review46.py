@@ -241,3 +241,29 @@ def test_a_header_naming_one_file_a_slice_with_one_missing_is_refused_naming_it(
     with pytest.raises(SceneError, match=r"names 5 data files \((LIST|s%02d.raw)\), of which 1 does not exist in "
                                          r".*: 's03.raw'"):
         read_scan(path)
+
+
+def test_a_nrrd_without_a_world_space_is_placed_in_its_axes_units(tmp_path):
+    r"""A micro-CT saved by teem's unu (or a script) as a NRRD without a world space: ``spacings: 0.7 0.8
+    2.5``, ``axis mins: 10 20 30`` and ``units: "cm" "cm" "cm"`` (or microns), ``rcq render mct.nrrd``.
+    ITK does not read ``units``. Before: the spacing was read as 0.7 x 0.8 x 2.5 mm (10 times too small; a
+    micro-CT in "um" 1000 times too large), and only ``space units`` (of a NRRD with a space) were
+    converted. Now the axes' units are applied: 7 x 8 x 25 mm, the first voxel's centre at (10.35, 20.4,
+    31.25) cm LPS; microns likewise; "" (unknown) read as mm as before; a time unit on a spatial axis is
+    refused naming the field. The vector axis of a 4D file (kinds) is left out of the units."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    data = np.arange(5 * 6 * 7, dtype=np.int16).reshape(5, 6, 7)
+    head = {**_NRRD, "spacings": "0.7 0.8 2.5", "axis mins": "10 20 30"}
+    for units, f in (('"cm" "cm" "cm"', [10, 10, 10]), ('"um" "um" "mm"', [1e-3, 1e-3, 1]), ('"" "" ""', [1, 1, 1])):
+        scan = read_scan(_nrrd(tmp_path / "mct.nrrd", {**head, "units": units}, data.tobytes()))
+        np.testing.assert_array_equal(scan.data, data)
+        np.testing.assert_allclose(scan.spacing, np.multiply([0.7, 0.8, 2.5], f))
+        np.testing.assert_allclose(scan.origin, np.multiply([-10.35, -20.4, 31.25], f))  # RAS: LPS's x, y negated
+    with pytest.raises(SceneError, match=r"its header's units '\"cm\" \"s\" \"cm\"' .* correct the header's 'units'"):
+        read_scan(_nrrd(tmp_path / "mct.nrrd", {**head, "units": '"cm" "s" "cm"'}, data.tobytes()))
+    vec = {**_NRRD, "dimension": 4, "sizes": "2 7 6 5", "kinds": "vector domain domain domain",
+           "spacings": "nan 0.7 0.8 2.5", "units": '"" "cm" "cm" "cm"'}
+    scan = read_scan(_nrrd(tmp_path / "vec.nrrd", vec, np.repeat(data[..., None], 2, -1).tobytes()), volume=1)
+    np.testing.assert_allclose(scan.spacing, [7, 8, 25])

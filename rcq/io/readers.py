@@ -507,13 +507,33 @@ UNITS_MM = {**dict.fromkeys(("mm", "millimeter", "millimeters", "millimetre", "m
 
 def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
     """``scan`` (read by ITK, which takes every NRRD's coordinates as millimetres) in millimetres where the
-    header's ``space units`` say another unit (a micro-CT in "microns": 1000 times too large before)."""
+    header's ``space units`` say another unit (a micro-CT in "microns": 1000 times too large before), or, in a
+    NRRD without a world space, its axes' ``units`` do."""
     try:
         with open(path, "rb") as fh:
             fields, _ = _nrrd_header(fh.read(1 << 16))
     except OSError:
         return scan
     said = fields.get("space units")
+    if not said and fields.get("units") and "space" not in fields and "space dimension" not in fields:
+        # no world space: the axes' own units, those of their 'spacings' and 'axis mins' (teem's, a micro-CT's
+        # "um"), which ITK does not read either (0.7 "cm" read as 0.7 mm); of the axes ITK makes the image's
+        # (kinds domain, space, time: not a vector's or a list's), the first three; "" (unknown) taken as mm
+        units = re.findall(r'"([^"]*)"', fields["units"])
+        kinds = fields.get("kinds", "").split()
+        if len(kinds) == len(units):
+            units = [u for u, k in zip(units, kinds, strict=True) if k.lower() in ("domain", "space", "time")]
+        units = units[:3]
+        if len(units) == 3 and not any(u.strip() for u in units):
+            return scan
+        if len(units) != 3 or any(u.strip() and u.strip().lower() not in UNITS_MM for u in units):
+            raise SceneError(f"scan {path!r}: its header's units {fields['units']!r} (of its axes' spacings) are "
+                             "not, for each spatial axis, one of mm, um (microns), nm, cm, m (or \"\": unknown, read "
+                             "as mm), each quoted; rcq places a scan in millimetres: correct the header's 'units'")
+        f = np.array([UNITS_MM[u.strip().lower()] if u.strip() else 1.0 for u in units])
+        if np.all(f == 1.0):
+            return scan
+        return _with_affine(scan, np.diag(np.r_[f, 1.0]) @ scan.affine)  # no space: world axis k is index axis k
     if not said:
         return scan
     units = re.findall(r'"([^"]*)"', said) or said.split()
