@@ -267,3 +267,27 @@ def test_a_nrrd_without_a_world_space_is_placed_in_its_axes_units(tmp_path):
            "spacings": "nan 0.7 0.8 2.5", "units": '"" "cm" "cm" "cm"'}
     scan = read_scan(_nrrd(tmp_path / "vec.nrrd", vec, np.repeat(data[..., None], 2, -1).tobytes()), volume=1)
     np.testing.assert_allclose(scan.spacing, [7, 8, 25])
+
+
+def test_a_nrrd_axis_without_a_spacing_is_said_to_be_read_as_1_mm(tmp_path):
+    r"""A NRRD whose header says it does not know one axis's spacing: ``spacings: 0.7 nan 2.5`` (NRRD's
+    "unknown"), or ``space directions: (0.7,0,0) none (0,0,2.5)`` on a domain axis, ``rcq render a.nrrd``.
+    Before: read as 1 mm along y, silently (as ITK reads it; a NIfTI's pixdim of 0 was already warned
+    about). Now a warning names the field and the axis (y) and says 1 mm was taken. A 4D file whose vector
+    axis has nan and none (kinds: vector domain domain domain) reads without a warning, as before."""
+    import warnings
+
+    from rcq.io.readers import read_scan
+
+    data = np.arange(5 * 6 * 7, dtype=np.int16).reshape(5, 6, 7)
+    for key, value in (("spacings", "0.7 nan 2.5"), ("space directions", "(0.7,0,0) none (0,0,2.5)")):
+        head = {**_NRRD, **({"space": "left-posterior-superior"} if key.startswith("space") else {}), key: value}
+        with pytest.warns(UserWarning, match=rf"its header's {key} give no spacing along y .* read as 1 mm there"):
+            scan = read_scan(_nrrd(tmp_path / "a.nrrd", head, data.tobytes()))
+        np.testing.assert_allclose(scan.spacing, [0.7, 1.0, 2.5])
+    vec = {**_NRRD, "dimension": 4, "sizes": "2 7 6 5", "kinds": "vector domain domain domain",
+           "space": "left-posterior-superior", "space directions": "none (0.7,0,0) (0,0.8,0) (0,0,2.5)"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        scan = read_scan(_nrrd(tmp_path / "vec.nrrd", vec, np.repeat(data[..., None], 2, -1).tobytes()), volume=0)
+    np.testing.assert_allclose(scan.spacing, [0.7, 0.8, 2.5])

@@ -514,6 +514,7 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
             fields, _ = _nrrd_header(fh.read(1 << 16))
     except OSError:
         return scan
+    _warn_nrrd_unknown_spacing(path, fields)
     said = fields.get("space units")
     if not said and fields.get("units") and "space" not in fields and "space dimension" not in fields:
         # no world space: the axes' own units, those of their 'spacings' and 'axis mins' (teem's, a micro-CT's
@@ -546,6 +547,29 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
         return scan
     affine = np.diag(np.r_[f, 1.0]) @ scan.affine  # world axis by world axis (RAS and LPS share them)
     return _with_affine(scan, affine)
+
+
+def _warn_nrrd_unknown_spacing(path: str, fields: dict) -> None:
+    """Say which of a NRRD's spatial axes have no spacing (``spacings: 0.7 nan 2.5``, or ``none`` for a
+    domain axis in ``space directions``): ITK reads them as 1 mm, silently."""
+    import warnings
+
+    key = "space directions" if "space directions" in fields else "spacings" if "spacings" in fields else None
+    if key is None:
+        return
+    values = re.findall(r"\([^)]*\)|\S+", fields[key])
+    kinds = fields.get("kinds", "").split()
+    if len(kinds) == len(values):  # ITK's image axes: those of a domain kind (not a vector's or a list's)
+        axes = [k for k in range(len(values)) if kinds[k].lower() in ("domain", "space", "time")][:3]
+    elif len(values) == 3:
+        axes = [0, 1, 2]
+    else:
+        return  # which axis is a vector's (its 'none' and nan expected) the header does not say
+    unknown = [a for a, k in enumerate(axes) if values[k].strip().lower() in ("nan", "none")]
+    if unknown:
+        names = ", ".join("xyz"[a] for a in unknown)
+        warnings.warn(f"scan {path!r}: its header's {key} give no spacing along {names} ({fields[key]!r}): read as "
+                      "1 mm there, as ITK does; if that is not the scan's spacing, correct the header", stacklevel=3)
 
 
 def _data_layout(path: str):
