@@ -291,3 +291,37 @@ def test_a_nrrd_axis_without_a_spacing_is_said_to_be_read_as_1_mm(tmp_path):
         warnings.simplefilter("error")
         scan = read_scan(_nrrd(tmp_path / "vec.nrrd", vec, np.repeat(data[..., None], 2, -1).tobytes()), volume=0)
     np.testing.assert_allclose(scan.spacing, [0.7, 0.8, 2.5])
+
+
+def _legacy_vtk(path, data, dims=None, binary=True) -> str:
+    """``data`` ((z, y, x) int16) as a legacy VTK structured-points file, its DIMENSIONS ``dims`` (x y z)
+    where given (else the data's), spacing 0.7 0.8 2.5, origin 1 2 3."""
+    dims = dims or " ".join(map(str, data.shape[::-1]))
+    head = (f"# vtk DataFile Version 3.0\nrcq test\n{'BINARY' if binary else 'ASCII'}\nDATASET STRUCTURED_POINTS\n"
+            f"DIMENSIONS {dims}\nSPACING 0.7 0.8 2.5\nORIGIN 1 2 3\nPOINT_DATA {data.size}\nSCALARS v short 1\n"
+            "LOOKUP_TABLE default\n")
+    body = data.astype(">i2").tobytes() if binary else " ".join(map(str, data.ravel())).encode()
+    path.write_bytes(head.encode() + body + b"\n")
+    return str(path)
+
+
+def test_a_legacy_vtk_whose_header_lies_about_its_size_is_refused(tmp_path):
+    r"""A legacy VTK structured-points file (5 slices of 7 x 6, POINT_DATA 210) whose DIMENSIONS say 7 6 6
+    (a script's off-by-one), or one cut short, ``rcq render a.vtk``. Before: ITK read DIMENSIONS' voxels
+    whatever followed: the binary file came back 7 x 6 x 6, its sixth slice 2560, 0, ..., -4033 (the file's
+    last newline, then whatever lay in memory past its end), the ASCII one with the last value (209)
+    repeated, DIMENSIONS 7 6 4 without the last slice, and a file cut 50 bytes short whole-sized, its last
+    voxels 0 (203 to 209 in the file as written), all silently. Now each is refused naming
+    DIMENSIONS and POINT_DATA (or the bytes needed and held); the file as written reads back exactly."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    data = np.arange(5 * 6 * 7, dtype=np.int16).reshape(5, 6, 7)
+    np.testing.assert_array_equal(read_scan(_legacy_vtk(tmp_path / "ok.vtk", data)).data, data)
+    for dims, binary in (("7 6 6", True), ("7 6 6", False), ("7 6 4", True)):
+        with pytest.raises(SceneError, match=rf"its DIMENSIONS {dims} make \d+ points, but its POINT_DATA says 210"):
+            read_scan(_legacy_vtk(tmp_path / "a.vtk", data, dims, binary))
+    whole = (tmp_path / "ok.vtk").read_bytes()
+    (tmp_path / "cut.vtk").write_bytes(whole[:-50])
+    with pytest.raises(SceneError, match=r"need 420 bytes of short voxels, but the file holds 371 after its header"):
+        read_scan(str(tmp_path / "cut.vtk"))

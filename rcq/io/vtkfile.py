@@ -440,3 +440,38 @@ def check_legacy(path: str) -> None:
                          "a value per point (shifted by half a voxel and padded): save it as .vti, where rcq reads "
                          "cell data at the cells' centres, or turn it into point data (ParaView: Cell Data to Point "
                          "Data)")
+    _check_legacy_size(path, head)
+
+
+#: legacy VTK's SCALARS types and their bytes a value
+_LEGACY_BYTES = {"unsigned_char": 1, "char": 1, "unsigned_short": 2, "short": 2, "unsigned_int": 4, "int": 4,
+                 "unsigned_long": 8, "long": 8, "float": 4, "double": 8, "vtktypeint64": 8, "vtktypeuint64": 8}
+
+
+def _check_legacy_size(path: str, head: bytes) -> None:
+    """Refuse a legacy structured-points file whose DIMENSIONS, POINT_DATA and voxels do not agree: ITK reads
+    DIMENSIONS' voxels whatever follows, so a header with a slice too many came back with a slice of
+    whatever lay in memory past the file's end (binary) or the last value repeated (ASCII), one too few
+    without the last slice, silently."""
+    dims = re.search(rb"\bDIMENSIONS\s+(\d+)\s+(\d+)\s+(\d+)", head)
+    count = re.search(rb"\bPOINT_DATA\s+(\d+)", head)
+    if dims is None or count is None:
+        return
+    shape = [int(v) for v in dims.groups()]
+    n = int(np.prod(shape))
+    if n != int(count.group(1)):
+        raise SceneError(f"scan {path!r}: its DIMENSIONS {' '.join(map(str, shape))} make {n} points, but its "
+                         f"POINT_DATA says {int(count.group(1))}: a header that lies about the size; correct "
+                         "DIMENSIONS (x y z points) or POINT_DATA (their product)")
+    scalars = re.search(rb"\bSCALARS\s+\S+\s+(\w+)(?:[ \t]+(\d+))?[^\n]*\n(?:\s*LOOKUP_TABLE\s+\S+[^\n]*\n)?", head)
+    if scalars is None or not re.search(rb"^\s*BINARY\s*$", head, re.M):
+        return
+    size = _LEGACY_BYTES.get(scalars.group(1).decode("ascii", "replace").lower())
+    if size is None:
+        return
+    need = n * size * int(scalars.group(2) or 1)
+    have = os.path.getsize(path) - scalars.end()
+    if have < need:
+        raise SceneError(f"scan {path!r}: its DIMENSIONS {' '.join(map(str, shape))} need {need} bytes of "
+                         f"{scalars.group(1).decode()} voxels, but the file holds {have} after its header: the file "
+                         "is truncated, or its header lies about the size")
