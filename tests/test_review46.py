@@ -325,3 +325,26 @@ def test_a_legacy_vtk_whose_header_lies_about_its_size_is_refused(tmp_path):
     (tmp_path / "cut.vtk").write_bytes(whole[:-50])
     with pytest.raises(SceneError, match=r"need 420 bytes of short voxels, but the file holds 371 after its header"):
         read_scan(str(tmp_path / "cut.vtk"))
+
+
+def test_a_legacy_vtk_of_one_slice_is_read_as_a_slab_as_nrrd_and_metaimage_are(tmp_path):
+    r"""A one-slice volume (a 2.5 mm slab of 7 x 6) saved as legacy VTK (DIMENSIONS 7 6 1, SPACING 0.7 0.8
+    2.5, ORIGIN 1 2 3), ``rcq render slab.vtk``; the same slab as NRRD (sizes 7 6 1) or MetaImage (DimSize
+    7 6 1) reads as 7 x 6 x 1, 2.5 mm thick. Before: ITK's VTK reader made it a 2D image, its z spacing and
+    origin dropped, and rcq refused it: "is 2D; a single 2D image: give the 3D file or series it comes
+    from". Now it is the slab: 7 x 6 x 1, spacing (0.7, 0.8, 2.5), first voxel at LPS (1, 2, 3); a z SPACING
+    of 0 is read as 1 mm, said."""
+    from rcq.io.readers import read_scan
+
+    data = np.arange(6 * 7, dtype=np.int16).reshape(1, 6, 7)
+    scan = read_scan(_legacy_vtk(tmp_path / "slab.vtk", data))
+    np.testing.assert_array_equal(scan.data, data)
+    np.testing.assert_allclose(scan.spacing, [0.7, 0.8, 2.5])
+    np.testing.assert_allclose(scan.origin, [-1, -2, 3])
+    np.testing.assert_allclose(scan.direction, np.diag([-1, -1, 1]))
+    mha = read_scan(_mha(tmp_path / "slab.mha", {"ElementSpacing": "0.7 0.8 2.5", "Offset": "1 2 3"}, data))
+    np.testing.assert_allclose(mha.affine, scan.affine)
+    flat = (tmp_path / "slab.vtk").read_bytes().replace(b"SPACING 0.7 0.8 2.5", b"SPACING 0.7 0.8 0")
+    (tmp_path / "flat.vtk").write_bytes(flat)
+    with pytest.warns(UserWarning, match=r"is one slice \(DIMENSIONS 7 6 1\) with a z SPACING of 0: rendered 1 mm"):
+        np.testing.assert_allclose(read_scan(str(tmp_path / "flat.vtk")).spacing, [0.7, 0.8, 1.0])

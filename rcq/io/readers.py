@@ -1679,6 +1679,11 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             sitk.ProcessObject.SetGlobalWarningDisplay(shown)
         if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
             _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
+        if low.endswith(".vtk") and img.GetDimension() == 2:  # DIMENSIONS x y 1: ITK's reader drops the z axis
+            from rcq.io.vtkfile import legacy_slab
+
+            slab = legacy_slab(path)
+            img = img if slab is None else sitk.JoinSeries([img], *slab)
         fmt = next(e for e in SITK_EXTENSIONS + (".vtk",) if low.endswith(e)).lstrip(".")
         if fast is None:
             scan = _from_sitk(img, path, fmt, volume)

@@ -475,3 +475,27 @@ def _check_legacy_size(path: str, head: bytes) -> None:
         raise SceneError(f"scan {path!r}: its DIMENSIONS {' '.join(map(str, shape))} need {need} bytes of "
                          f"{scalars.group(1).decode()} voxels, but the file holds {have} after its header: the file "
                          "is truncated, or its header lies about the size")
+
+
+def legacy_slab(path: str) -> tuple[float, float] | None:
+    """(origin z, spacing z) of a legacy structured-points file of one slice (DIMENSIONS x y 1), which ITK's
+    reader makes a 2D image, its z origin and spacing dropped (a slab was refused as "a single 2D image");
+    None where DIMENSIONS does not end in 1. A SPACING of 0 or less along z is taken as 1 mm, said."""
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    dims = re.search(rb"\bDIMENSIONS\s+(\d+)\s+(\d+)\s+(\d+)", head)
+    if dims is None or int(dims.group(3)) != 1:
+        return None
+    number = r"\s+([-+0-9.eE]+)"
+    spacing = re.search(rb"\b(?:SPACING|ASPECT_RATIO)" + (number * 3).encode(), head)
+    origin = re.search(rb"\bORIGIN" + (number * 3).encode(), head)
+    try:
+        dz = float(spacing.group(3)) if spacing else 1.0
+        z0 = float(origin.group(3)) if origin else 0.0
+    except ValueError:
+        return None
+    if not dz > 0:
+        warnings.warn(f"scan {path!r} is one slice (DIMENSIONS {dims.group(1).decode()} {dims.group(2).decode()} 1) "
+                      f"with a z SPACING of {dz:g}: rendered 1 mm thick", stacklevel=3)
+        dz = 1.0
+    return z0, dz
