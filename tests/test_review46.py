@@ -348,3 +348,25 @@ def test_a_legacy_vtk_of_one_slice_is_read_as_a_slab_as_nrrd_and_metaimage_are(t
     (tmp_path / "flat.vtk").write_bytes(flat)
     with pytest.warns(UserWarning, match=r"is one slice \(DIMENSIONS 7 6 1\) with a z SPACING of 0: rendered 1 mm"):
         np.testing.assert_allclose(read_scan(str(tmp_path / "flat.vtk")).spacing, [0.7, 0.8, 1.0])
+
+
+def test_a_scan_of_one_row_of_voxels_renders(tmp_path, capsys):
+    r"""A depth profile saved as a NIfTI of one row of 1 x 1 x 256 voxels (0.7 x 0.8 x 1.2 mm, axis-aligned),
+    ``rcq render line.nii -o line.png``. Before: refused, "the 1x1x256 gridvolume has one voxel along x, y
+    ... its z axis is not along a world axis", where it is: the placement fit's z row tilted by 2.3e-6
+    (float32 noise of plane points 307 mm along, fitted over a box 0.7 mm wide), above the 1e-6 allowed.
+    Now the tilt allowed is the fit's noise over the box's width (16 eps |coordinate| / width; 1e-6 at
+    least) and the line renders (exit 0, an image of 16 x 16); a 1 x 1 x 64 line rendered before and still
+    does."""
+    import imageio.v3 as iio
+    import nibabel as nib
+
+    from rcq import cli
+
+    for n in (64, 256):
+        d = (np.random.default_rng(0).random((1, 1, n)) * 2000 - 1000).astype(np.int16)
+        nib.Nifti1Image(d, np.diag([0.7, 0.8, 1.2, 1])).to_filename(tmp_path / f"line{n}.nii")
+        out = tmp_path / f"line{n}.png"
+        assert cli.main(["render", str(tmp_path / f"line{n}.nii"), "-o", str(out), "--res", "16", "-q"]) == 0, \
+            capsys.readouterr().err
+        assert iio.imread(out).shape[:2] == (16, 16)

@@ -523,7 +523,12 @@ def _complete(rows: dict, res, centre, half, lo, hi) -> np.ndarray:
         a = next(iter(rows))
         row = L[a, :3]
         i = int(np.argmax(np.abs(row)))
-        if np.any(np.abs(np.delete(row, i)) > 1e-6 * abs(row[i])):
+        # a tilt within the fit's noise: its plane points are float32-resolved (of the box's coordinates), so
+        # over the box's narrow width across the axis the fitted row tilts by up to about eps * |coordinate| /
+        # width (a 1x1x256 line of 0.7 x 0.8 x 1.2 mm voxels fitted a tilt of 2.3e-6, refused under 1e-6)
+        width = np.delete(2 * half, i)
+        noise = 16 * _EPS * float(np.max(np.abs(np.r_[lo, hi]))) / np.maximum(width, 1e-30)
+        if np.any(np.abs(np.delete(row, i)) > np.maximum(1e-6, noise) * abs(row[i])):
             _not_determined(names, res, f"its {'xyz'[a]} axis is not along a world axis")
         for m, j in zip(missing, [j for j in range(3) if j != i], strict=True):
             L[m, :3] = np.eye(3)[j] / (2 * half[j])
