@@ -370,3 +370,34 @@ def test_a_scan_of_one_row_of_voxels_renders(tmp_path, capsys):
         assert cli.main(["render", str(tmp_path / f"line{n}.nii"), "-o", str(out), "--res", "16", "-q"]) == 0, \
             capsys.readouterr().err
         assert iio.imread(out).shape[:2] == (16, 16)
+
+
+@pytest.mark.parametrize("shape", [(700, 128, 1), (1024, 2, 1), (2000, 1, 1)])
+def test_a_long_one_voxel_thick_slab_is_placed(shape):
+    r"""A one-slice sagittal reformat of a long CT (1 x 128 x 700 voxels of 0.7 x 0.8 x 1.2 mm: a slab 0.7 mm
+    thick, 840 mm long), ``rcq render slab.nii``. Before: "could not find the gridvolume's y axis inside its
+    bounding box (184 of 186 probes inside, none affine)": the placement fit asks its probes to span all
+    three directions (the smallest singular value of their offsets at least 1e-3 of the largest), and in
+    millimetres the slab's 0.35 mm against 420 mm is 8e-4 (so too 1 x 2 x 1024, 1 x 1 x 2000). Now the
+    spread is measured in the box's half widths along each world axis: the axes of several voxels come back
+    within the float32 tolerance at the grid's corners (tests/volume/test_placement's), and the box's
+    corners within 1e-5 of its length (measured: 7.4 um at the far corners of 1 x 128 x 700, along the
+    one-voxel x axis, whose row is completed from the others: the same kind of error as the 2.2 um of a
+    1 x 64 x 512 slab, which was placed before and still is)."""
+    import mitsuba as mi
+
+    from rcq.volume.placement import grid_to_local
+    from tests.volume.test_placement import CORNERS, _medium, _mitsuba_to_local
+
+    mi.set_variant("llvm_ad_rgb")
+    z, y, x = shape
+    T = mi.ScalarTransform4f().translate([-0.35, -0.4, -0.6]).scale([0.7 * x, 0.8 * y, 1.2 * z])
+    med = _medium(np.random.default_rng(0).uniform(0, 2, shape), T)
+    L, L_true = grid_to_local(mi.traverse(med)), _mitsuba_to_local(T)
+    world = CORNERS @ np.linalg.inv(L_true).T
+    err = np.abs(world @ L.T - world @ L_true.T)[:, :3].max(axis=0)
+    tol = 2e-7 + 2.0**-24 * (np.abs(world) @ np.abs(L_true[:3]).T).max(axis=0)
+    several = [a for a in range(3) if shape[2 - a] > 1]
+    assert np.all(err[several] < tol[several]), (err, tol)
+    corners = CORNERS @ np.linalg.inv(L).T
+    assert np.abs(corners - world).max() < 1e-5 * 1.2 * z

@@ -301,9 +301,11 @@ def _rounding_bound(p, g, c0, n):
     return 4 * _EPS * (n * (np.abs(p) @ np.abs(l) + abs(b)) + 4 * n + 1)
 
 
-def _spans(p, centre) -> bool:
-    """Whether the points (as float32 rounded them) span all three directions around the centre."""
-    sv = np.linalg.svd(p - centre, compute_uv=False)
+def _spans(p, centre, half) -> bool:
+    """Whether the points (as float32 rounded them) span all three directions around the centre, each world
+    axis measured in the box's half widths ``half`` (a one-voxel slab 0.7 mm thick and 840 mm long spans
+    its thin axis as well as a cube does; in millimetres its points' spread was 8e-4 of the long one's)."""
+    sv = np.linalg.svd((p - centre) / half, compute_uv=False)
     return bool(sv[0] > 0 and sv[-1] > 1e-3 * sv[0])
 
 
@@ -333,7 +335,7 @@ def _first_fit(p, R, inside, centre, half, n):
         for i, (t, last) in enumerate(top):
             for k in range(t, last + 1):
                 idx += [1 + 6 * k + 2 * i, 2 + 6 * k + 2 * i]
-        if _spans(p[idx], centre) and _affine(p[idx], R[idx], centre, n):
+        if _spans(p[idx], centre, half) and _affine(p[idx], R[idx], centre, n):
             radius = min(_SCALES[t] * float(half[i]) for i, (t, _) in enumerate(top))  # the worst-known direction
             return _fit(p[idx], R[idx], centre) + (radius, centre)
         if all(t == last for t, last in top):
@@ -359,7 +361,7 @@ def _fit_axis(probe, a: int, n: int, centre, half):
     # Clamped lookups interpolate N-1 with N-1 and come back a rounding below it: a margin.
     inside = (R > _FACE) & (R < n - 1 - _FACE)
     first = _first_fit(p, R, inside, centre, half, n)
-    if first is None and inside.sum() >= 8 and _spans(p[inside], centre) and _affine(
+    if first is None and inside.sum() >= 8 and _spans(p[inside], centre, half) and _affine(
             p[inside], R[inside], centre, n):
         # the centre is not inside the slab (see the module's notes), or the slab is too thin for
         # float32 offsets: with clamping, every probe inside lies on the affine piece. Grown from
