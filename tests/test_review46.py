@@ -401,3 +401,49 @@ def test_a_long_one_voxel_thick_slab_is_placed(shape):
     assert np.all(err[several] < tol[several]), (err, tol)
     corners = CORNERS @ np.linalg.inv(L).T
     assert np.abs(corners - world).max() < 1e-5 * 1.2 * z
+
+
+def _nifti_scl(path, data, slope, inter) -> str:
+    """``data`` ([x, y, z]) as a NIfTI-1 file whose header's scl_slope and scl_inter are written as given,
+    NaN too (nibabel writes a NaN as 1 and 0 itself)."""
+    import nibabel as nib
+
+    nib.Nifti1Image(data, np.diag([0.7, 0.8, 1.2, 1]), dtype=data.dtype).to_filename(path)
+    raw = bytearray(path.read_bytes())
+    raw[112:120] = np.array([slope, inter], "<f4").tobytes()
+    path.write_bytes(bytes(raw))
+    return str(path)
+
+
+def test_a_nifti_with_a_nan_scl_slope_is_read_once_as_itk_reads_it(tmp_path):
+    r"""A float32 map whose header holds scl_slope and scl_inter NaN (a tool that writes "no scaling" so; the
+    NIfTI standard and ITK read it as 1 and 0), 160 x 160 x 100, zeros outside, one NaN voxel, ``rcq render
+    map.nii``. Before: the one-pass reader took only finite ones, so this file went through ITK (its reader
+    holds the file's bytes and the image at once) and nibabel then read it again to count the NaN: peak 2.76
+    times the volume. Now a NaN or infinite slope reads as 1 and intercept as 0, as ITK does, and the file
+    is read once: 1.11 times. The voxels and their type are ITK's for every mix of NaN, Inf, 0 and numbers
+    in the two fields, float32 and int16 (an int16 with a NaN slope and an intercept of 5 reads as float32
+    8 from 3, as ITK's)."""
+    import SimpleITK as sitk
+
+    from rcq.io.readers import read_scan
+    from tests.test_review38 import _PEAK as _ITK_PEAK
+
+    for dtype, value in ((np.float32, 1.5), (np.int16, 3)):
+        for slope, inter in ((np.nan, np.nan), (np.nan, 5.0), (2.0, np.nan), (np.inf, 0.0), (0.0, 5.0)):
+            path = _nifti_scl(tmp_path / "t.nii", np.full((4, 3, 2), value, dtype), slope, inter)
+            want = sitk.GetArrayFromImage(sitk.ReadImage(path))
+            got = read_scan(path).data
+            assert got.dtype == want.dtype and np.array_equal(got, want), (dtype, slope, inter, got.dtype, want.dtype)
+    if not _can_measure_peak():
+        pytest.skip("needs Linux's /proc/self/clear_refs (writable) to measure the peak")
+    d = np.zeros((160, 160, 100), np.float32)
+    d[20:140, 20:140, 10:90] = 1.0
+    d[50, 60, 70] = np.nan
+    big, small = _nifti_scl(tmp_path / "map.nii", d, np.nan, np.nan), _nifti_scl(tmp_path / "s.nii", d[:8, :8, :4],
+                                                                                 np.nan, np.nan)
+    out = subprocess.run([sys.executable, "-W", "ignore", "-c", _ITK_PEAK, big, small, "unused"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120, env=_peak_env())
+    assert out.returncode == 0, out.stderr
+    ratio = float(out.stdout.split()[-1])
+    assert ratio < 1.5, ratio

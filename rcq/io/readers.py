@@ -355,11 +355,13 @@ def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | 
     dim = np.frombuffer(head, order + "i2", 8, 40)
     datatype = int(np.frombuffer(head, order + "i2", 1, 70)[0])
     slope, inter = (float(v) for v in np.frombuffer(head, order + "f4", 2, 112))
+    # as ITK (and nibabel) take them: a NaN or infinite scl_slope is 1 (no scaling), such a scl_inter 0
+    slope, inter = (slope if np.isfinite(slope) else 0.0), (inter if np.isfinite(inter) else 0.0)
     offset = float(np.frombuffer(head, order + "f4", 1, 108)[0])
     disk = _NIFTI_TYPES.get(datatype)
     size = tuple(int(s) for s in reader.GetSize())
     nd = reader.GetDimension()
-    if disk is None or not (np.isfinite(slope) and np.isfinite(inter)) or not 1 <= dim[0] <= 7 \
+    if disk is None or not 1 <= dim[0] <= 7 \
             or nd not in (3, 4) or (nd == 3 and volume is not None) or reader.GetNumberOfComponents() != 1 \
             or offset < start or offset != int(offset) \
             or [int(d) for d in dim[1:dim[0] + 1]] != list(size) + [1] * (dim[0] - nd):
