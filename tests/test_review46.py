@@ -447,3 +447,25 @@ def test_a_nifti_with_a_nan_scl_slope_is_read_once_as_itk_reads_it(tmp_path):
     assert out.returncode == 0, out.stderr
     ratio = float(out.stdout.split()[-1])
     assert ratio < 1.5, ratio
+
+
+def test_the_gzipped_voxels_of_a_nifti_pair_read_as_the_pair(tmp_path):
+    r"""An SPM pair whose voxels were gzipped (``p.hdr`` and ``p.img.gz``, as some pipelines store them),
+    ``rcq render p.img.gz``. ``rcq render p.img`` of a plain pair reads the pair, and so does ``p.hdr`` here.
+    Before: "'p.img.gz' is not an XML scene; it is gzip-compressed: name it by what it holds (e.g.
+    scan.nii.gz) or decompress it". Now it reads the pair through its header: the voxels and the 0.7 x 0.8 x
+    1.2 mm spacing."""
+    import gzip
+
+    import nibabel as nib
+
+    from rcq.io.readers import is_scan, read_scan
+
+    d = np.random.default_rng(0).random((7, 6, 5)).astype(np.float32)
+    nib.Nifti1Pair(d, np.diag([0.7, 0.8, 1.2, 1])).to_filename(tmp_path / "p.hdr")
+    (tmp_path / "p.img.gz").write_bytes(gzip.compress((tmp_path / "p.img").read_bytes()))
+    (tmp_path / "p.img").unlink()
+    assert is_scan(str(tmp_path / "p.img.gz"))
+    scan = read_scan(str(tmp_path / "p.img.gz"))
+    np.testing.assert_array_equal(scan.data, d.transpose(2, 1, 0))
+    np.testing.assert_allclose(scan.spacing, [0.7, 0.8, 1.2], rtol=1e-6)

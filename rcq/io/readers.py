@@ -1587,7 +1587,17 @@ def is_scan(path: str) -> bool:
     or a DICOM file by its content (PACS exports and CDs name slices ``IM0001``, ``I1000000``: no extension)."""
     path = _vtk_array(path)[0]
     low = path.lower()
-    return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS) or _dicom_by_content(path)
+    return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS) or _dicom_by_content(path) \
+        or _pair_header(path) is not None
+
+
+def _pair_header(path: str) -> str | None:
+    """The ``.hdr`` beside ``path`` where it is the voxels of a NIfTI or Analyze pair (``X.img``, or gzipped
+    ``X.img.gz``, which ITK reads with its header; it was refused as "gzip-compressed: name it by what it
+    holds"); else None."""
+    low = path.lower()
+    stem = path[:-4] if low.endswith(".img") else path[:-7] if low.endswith(".img.gz") else None
+    return None if stem is None else next((h for h in (stem + ".hdr", stem + ".HDR") if os.path.isfile(h)), None)
 
 
 def _dicom_by_content(path: str) -> bool:
@@ -1616,10 +1626,9 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         raise SceneError(f"scan {path!r} does not exist")
     low = path.lower()
     dicom_file = low.endswith(DICOM_EXTENSIONS) or (shape is None and dtype is None and _dicom_by_content(path))
-    if low.endswith(".img") and shape is None and dtype is None:  # the voxels of a NIfTI pair (SPM's .hdr/.img)
-        header = next((h for h in (path[:-4] + ".hdr", path[:-4] + ".HDR") if os.path.isfile(h)), None)
-        if header is not None:
-            path, low = header, header.lower()
+    if shape is None and dtype is None and _pair_header(path):  # the voxels of a NIfTI pair (SPM's .hdr/.img)
+        path = _pair_header(path)
+        low = path.lower()
     if low.endswith((".pvd", ".vtm")):  # ParaView's time series or multiblock file: the one .vti it names
         from rcq.io.vtkfile import collection_member
 
