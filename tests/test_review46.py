@@ -469,3 +469,28 @@ def test_the_gzipped_voxels_of_a_nifti_pair_read_as_the_pair(tmp_path):
     scan = read_scan(str(tmp_path / "p.img.gz"))
     np.testing.assert_array_equal(scan.data, d.transpose(2, 1, 0))
     np.testing.assert_allclose(scan.spacing, [0.7, 0.8, 1.2], rtol=1e-6)
+
+
+@pytest.mark.parametrize("header", ["ct.mhd", "scan.nhdr"])
+def test_a_raw_file_whose_header_lies_beside_it_is_read_through_the_header(tmp_path, header):
+    r"""A MetaImage or NRRD exported as a detached pair (``ct.mhd`` + ``ct.raw``, or ``scan.nhdr`` naming
+    ``ct.raw``), and the user gives the voxels, ``rcq render ct.raw`` (the bigger file, the one a file
+    browser shows). Before: "raw voxels ... need their layout, and its shape and dtype are missing: give the
+    shape (X, Y, Z) and the dtype", the header that says both lying beside it. Now the header that names the
+    file as its data file is read: the voxels and the 0.7 x 0.8 x 2.5 mm spacing; given --shape and --dtype,
+    the file is still read as raw (1 mm, as given)."""
+    from rcq.io.readers import read_scan
+
+    data = np.arange(5 * 6 * 7, dtype=np.int16).reshape(5, 6, 7)
+    data.tofile(tmp_path / "ct.raw")
+    if header.endswith(".mhd"):
+        _mha(tmp_path / header, {"ElementSpacing": "0.7 0.8 2.5", "ElementDataFile": "ct.raw"}, data)
+    else:
+        _nrrd(tmp_path / header, {**_NRRD, "spacings": "0.7 0.8 2.5", "data file": "ct.raw"}, b"")
+    (tmp_path / "other.mhd").write_text("ObjectType = Image\nElementDataFile = other.raw\n")  # names another file
+    scan = read_scan(str(tmp_path / "ct.raw"))
+    np.testing.assert_array_equal(scan.data, data)
+    np.testing.assert_allclose(scan.spacing, [0.7, 0.8, 2.5])
+    raw = read_scan(str(tmp_path / "ct.raw"), shape=(7, 6, 5), dtype="int16")
+    np.testing.assert_array_equal(raw.data, data)
+    np.testing.assert_allclose(raw.spacing, [1, 1, 1])

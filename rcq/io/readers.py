@@ -1591,6 +1591,29 @@ def is_scan(path: str) -> bool:
         or _pair_header(path) is not None
 
 
+def _raw_header(path: str) -> str | None:
+    """A detached MetaImage (``.mhd``) or NRRD (``.nhdr``) header in the folder of the raw file ``path`` that
+    names it as its one data file (``ElementDataFile = ct.raw``, ``data file: ct.raw``): the one of the same
+    name first; None where none does (a raw file then needs its shape and dtype)."""
+    folder, name = os.path.split(os.path.abspath(path))
+    stem = os.path.splitext(name)[0]
+    try:
+        headers = sorted(f for f in os.listdir(folder) if f.lower().endswith((".mhd", ".nhdr")))
+    except OSError:
+        return None
+    headers.sort(key=lambda f: os.path.splitext(f)[0] != stem)
+    key = re.compile(r"^\s*(?:ElementDataFile\s*=|data ?file\s*:)\s*(.+?)\s*$", re.M | re.I)
+    for header in headers[:200]:
+        try:
+            with open(os.path.join(folder, header), "rb") as fh:
+                m = key.search(fh.read(1 << 16).decode("latin-1"))
+        except OSError:
+            continue
+        if m and os.path.normcase(os.path.join(folder, m.group(1))) == os.path.normcase(os.path.join(folder, name)):
+            return os.path.join(os.path.dirname(path), header)
+    return None
+
+
 def _pair_header(path: str) -> str | None:
     """The ``.hdr`` beside ``path`` where it is the voxels of a NIfTI or Analyze pair (``X.img``, or gzipped
     ``X.img.gz``, which ITK reads with its header; it was refused as "gzip-compressed: name it by what it
@@ -1628,6 +1651,9 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
     dicom_file = low.endswith(DICOM_EXTENSIONS) or (shape is None and dtype is None and _dicom_by_content(path))
     if shape is None and dtype is None and _pair_header(path):  # the voxels of a NIfTI pair (SPM's .hdr/.img)
         path = _pair_header(path)
+        low = path.lower()
+    if shape is None and dtype is None and low.endswith(RAW_EXTENSIONS) and _raw_header(path):
+        path = _raw_header(path)  # the voxels of a MetaImage or NRRD: read through the header that names them
         low = path.lower()
     if low.endswith((".pvd", ".vtm")):  # ParaView's time series or multiblock file: the one .vti it names
         from rcq.io.vtkfile import collection_member
