@@ -494,3 +494,22 @@ def test_a_raw_file_whose_header_lies_beside_it_is_read_through_the_header(tmp_p
     raw = read_scan(str(tmp_path / "ct.raw"), shape=(7, 6, 5), dtype="int16")
     np.testing.assert_array_equal(raw.data, data)
     np.testing.assert_allclose(raw.spacing, [1, 1, 1])
+
+
+def test_a_compressed_metaimage_given_by_its_zraw_is_read_through_its_header(tmp_path):
+    r"""A compressed MetaImage as SimpleITK writes it (``WriteImage(img, "ct.mhd", useCompression=True)``:
+    ``ct.mhd`` + ``ct.zraw``), ``rcq render ct.zraw``. Before: not a scan's extension, so taken for a
+    Mitsuba scene ("not an XML scene"). Now the header beside it that names it is read: the voxels and the
+    spacing."""
+    import SimpleITK as sitk
+
+    from rcq.io.readers import is_scan, read_scan
+
+    data = np.arange(5 * 6 * 7, dtype=np.int16).reshape(5, 6, 7)
+    img = sitk.GetImageFromArray(data)
+    img.SetSpacing((0.7, 0.8, 2.5))
+    sitk.WriteImage(img, str(tmp_path / "ct.mhd"), useCompression=True)
+    assert is_scan(str(tmp_path / "ct.zraw"))
+    scan = read_scan(str(tmp_path / "ct.zraw"))
+    np.testing.assert_array_equal(scan.data, data)
+    np.testing.assert_allclose(scan.spacing, [0.7, 0.8, 2.5])
