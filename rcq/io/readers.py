@@ -12,7 +12,7 @@ Formats, by extension (a folder is a DICOM series):
 ==================== =========================================================
 ``.nii``, ``.nii.gz`` NIfTI-1 (SimpleITK; placed by nibabel's affine: the sform),
                       NIfTI-2 and sheared affines (nibabel)
-``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI
+``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI (its ``.img`` or ``.img.gz`` given: the same)
 ``.mgz``, ``.mgh``    FreeSurfer's MGH (nibabel; placed by its vox2ras affine)
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
@@ -31,7 +31,9 @@ a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       ``spacing`` (default 1 mm), origin 0, axes along RAS
 ``.vol``              Mitsuba's grid (channel 0); ``spacing`` as for ``.npy``
 anything else         raw: ``shape=(X, Y, Z)``, ``dtype``, ``byte_order``,
-                      ``spacing``, ``offset`` (header bytes to skip)
+                      ``spacing``, ``offset`` (header bytes to skip); a ``.raw``
+                      (``.zraw``) that a ``.mhd`` or ``.nhdr`` beside it names: read
+                      through that header
 ==================== =========================================================
 
 Why SimpleITK: one well-kept reader (ITK) for every medical format listed,
