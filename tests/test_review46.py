@@ -513,3 +513,60 @@ def test_a_compressed_metaimage_given_by_its_zraw_is_read_through_its_header(tmp
     scan = read_scan(str(tmp_path / "ct.zraw"))
     np.testing.assert_array_equal(scan.data, data)
     np.testing.assert_allclose(scan.spacing, [0.7, 0.8, 2.5])
+
+
+_SHEAR_PEAK = r"""
+import gc, sys, warnings
+import numpy as np
+warnings.simplefilter("ignore")
+from rcq.io.readers import read_scan
+
+def status(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key):
+            return int(line.split()[1]) * 1024
+
+read_scan(sys.argv[2])
+gc.collect()
+open("/proc/self/clear_refs", "w").write("5")
+base = status("VmRSS")
+scan = read_scan(sys.argv[1])
+peak = status("VmHWM") - base
+assert scan.data.dtype == np.float32 and scan.data[70, 60, 50] == 0 and scan.data[50, 50, 50] == 1
+print(peak / scan.data.nbytes)
+"""
+
+
+def test_a_sheared_nifti_with_nan_is_counted_in_the_voxels_read(tmp_path):
+    r"""A float32 map whose affine is sheared (a registration written into the header; ITK refuses it, nibabel
+    reads it), 160 x 160 x 100, one NaN and two Inf, scl_slope 2 and scl_inter 5 in a small copy, ``rcq
+    render map.nii``. Before: nibabel read the voxels, then read the file again to count the NaN, then
+    np.where made a third array: the reading peaked at 3.00 times the volume. Now they are counted in the
+    voxels read and replaced in place: 1.47 times. The warning and the values are as before (1 NaN and 2
+    Inf, the first at x,y,z=(2, 1, 4), read as the intercept 5; 0 in an unscaled one)."""
+    import nibabel as nib
+
+    from rcq.io.readers import read_scan
+
+    A = np.array([[0.7, 0.2, 0, 0], [0, 0.8, 0, 0], [0, 0, 1.2, 0], [0, 0, 0, 1]])
+    d = np.ones((7, 6, 5), np.float32)
+    d[4, 5, 3], d[2, 1, 4], d[6, 0, 0] = np.nan, np.inf, -np.inf
+    img = nib.Nifti1Image(d, A)
+    img.header["scl_slope"], img.header["scl_inter"] = 2, 5
+    img.to_filename(tmp_path / "sh.nii")
+    with pytest.warns(UserWarning, match=r"holds 1 NaN and 2 Inf voxels \(first at voxel x,y,z=\(2, 1, 4\)\): "
+                                         r"read as 5"):
+        scan = read_scan(str(tmp_path / "sh.nii"))
+    assert [scan.data[3, 5, 4], scan.data[4, 1, 2], scan.data[0, 0, 6], scan.data[0, 0, 0]] == [5, 5, 5, 7]
+    if not _can_measure_peak():
+        pytest.skip("needs Linux's /proc/self/clear_refs (writable) to measure the peak")
+    big = np.zeros((160, 160, 100), np.float32)
+    big[20:140, 20:140, 10:90] = 1.0
+    big[50, 60, 70] = np.nan
+    nib.Nifti1Image(big, A).to_filename(tmp_path / "map.nii")
+    nib.Nifti1Image(big[:8, :8, :4], A).to_filename(tmp_path / "small.nii")
+    out = subprocess.run([sys.executable, "-c", _SHEAR_PEAK, str(tmp_path / "map.nii"), str(tmp_path / "small.nii")],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=120, env=_peak_env())
+    assert out.returncode == 0, out.stderr
+    ratio = float(out.stdout.split()[-1])
+    assert ratio < 2.0, ratio

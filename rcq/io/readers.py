@@ -470,9 +470,19 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
     if arr.ndim != 3:
         raise SceneError(f"scan {path!r} is {arr.ndim}D; rcq renders 3D volumes")
     if arr.dtype.kind == "f":
-        _warn_nifti_nonfinite(path)
-        # as ITK reads them (0 before the rescale: the intercept), the same voxels with a tilt or without
-        arr = np.where(np.isfinite(arr), arr, _nifti_nonfinite_value(img)).astype(arr.dtype)
+        # counted in the voxels read (nibabel read the file a second time for it: the reading peaked at 3.00
+        # times a sheared float32 map) and made, in place, what ITK makes them (0 before the rescale: the
+        # intercept), the same voxels with a tilt or without
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            nan = int(np.count_nonzero(np.isnan(arr)))
+            first = tuple(int(v) for v in np.argwhere(bad)[0][:3])  # the first in nibabel's [x, y, z] order
+            became = _nifti_nonfinite_value(img)
+            _warn_nifti_nonfinite(path, counted=(nan, int(np.count_nonzero(bad)) - nan, first, became))
+            if not arr.flags.writeable:
+                arr = arr.copy()
+            arr[bad] = became
+        del bad
     affine = _nifti_affine(path)
     if affine is None:
         raise SceneError(f"scan {path!r} could not be read: {itk_message}")
