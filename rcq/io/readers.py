@@ -12,7 +12,7 @@ Formats, by extension (a folder is a DICOM series):
 ==================== =========================================================
 ``.nii``, ``.nii.gz`` NIfTI-1 (SimpleITK; placed by nibabel's affine: the sform),
                       NIfTI-2 and sheared affines (nibabel)
-``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI
+``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI (its ``.img`` or ``.img.gz`` given: the same)
 ``.mgz``, ``.mgh``    FreeSurfer's MGH (nibabel; placed by its vox2ras affine)
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
@@ -31,7 +31,9 @@ a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       ``spacing`` (default 1 mm), origin 0, axes along RAS
 ``.vol``              Mitsuba's grid (channel 0); ``spacing`` as for ``.npy``
 anything else         raw: ``shape=(X, Y, Z)``, ``dtype``, ``byte_order``,
-                      ``spacing``, ``offset`` (header bytes to skip)
+                      ``spacing``, ``offset`` (header bytes to skip); a ``.raw``
+                      (``.zraw``) that a ``.mhd`` or ``.nhdr`` beside it names: read
+                      through that header
 ==================== =========================================================
 
 Why SimpleITK: one well-kept reader (ITK) for every medical format listed,
@@ -50,6 +52,7 @@ from __future__ import annotations
 import os
 import re
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -320,12 +323,13 @@ _NIFTI_TYPES = {2: "u1", 4: "i2", 8: "i4", 16: "f4", 64: "f8", 256: "i1", 512: "
 
 
 def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | None:
-    """The voxels of a 3D scalar NIfTI-1 file (``.nii``, ``.nii.gz``), or of volume ``volume`` of a 4D one
-    (its bytes alone; refused from the header where none is given), (z, y, x), read into their array once,
-    as ITK's reader gives them: its type (``reader``: an ImageFileReader that has read the information), NaN
-    and Inf made 0, then ``scl_slope`` (0 taken as 1) and ``scl_inter`` applied in double precision to the
-    voxels as float32 (float64 for float64 voxels). ITK's reader reads the file into a buffer of its own and
-    copies it into the image's: twice the volume at once. Also (NaN count, Inf count, first such voxel x,y,z)
+    """The voxels of a 3D scalar NIfTI-1 file (``.nii``, ``.nii.gz``, or a pair: a ``.hdr`` and its ``.img``),
+    or of volume ``volume`` of a 4D one (its bytes alone; refused from the header where none is given), (z, y,
+    x), read into their array once, as ITK's reader gives them: its type (``reader``: an ImageFileReader that
+    has read the information), NaN and Inf made 0, then ``scl_slope`` (0 taken as 1) and ``scl_inter``
+    applied in double precision to the voxels as float32 (float64 for float64 voxels). ITK's reader reads the
+    file into a buffer of its own and copies it into the image's: twice the volume at once (and nibabel then
+    read a float file again to count its NaN and Inf). Also (NaN count, Inf count, first such voxel x,y,z)
     for the warning. None where the file is not such a one (ITK's reading then stands)."""
     import gzip
 
@@ -339,18 +343,29 @@ def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | 
     if len(head) != 348:
         return None
     order = "<" if int.from_bytes(head[:4], "little") == 348 else ">"
-    if int.from_bytes(head[:4], "little" if order == "<" else "big") != 348 or head[344:348] != b"n+1\0":
-        return None  # not a single-file NIfTI-1 (a pair, Analyze, NIfTI-2): ITK's
+    if int.from_bytes(head[:4], "little" if order == "<" else "big") != 348:
+        return None  # NIfTI-2: not ITK's either
+    voxels, start = path, 348  # a single file: its voxels after its header
+    if head[344:348] == b"ni1\0" and path.lower().endswith(".hdr"):  # a pair (SPM's): its voxels in the .img
+        voxels, start = next((path[:-4] + e for e in (".img", ".IMG") if os.path.isfile(path[:-4] + e)), None), 0
+        if voxels is None:
+            return None  # an .img.gz, or none: ITK's
+        with open(voxels, "rb") as fh:
+            zipped = fh.read(2) == b"\x1f\x8b"
+    elif head[344:348] != b"n+1\0":
+        return None  # Analyze 7.5: ITK's
     dim = np.frombuffer(head, order + "i2", 8, 40)
     datatype = int(np.frombuffer(head, order + "i2", 1, 70)[0])
     slope, inter = (float(v) for v in np.frombuffer(head, order + "f4", 2, 112))
+    # as ITK (and nibabel) take them: a NaN or infinite scl_slope is 1 (no scaling), such a scl_inter 0
+    slope, inter = (slope if np.isfinite(slope) else 0.0), (inter if np.isfinite(inter) else 0.0)
     offset = float(np.frombuffer(head, order + "f4", 1, 108)[0])
     disk = _NIFTI_TYPES.get(datatype)
     size = tuple(int(s) for s in reader.GetSize())
     nd = reader.GetDimension()
-    if disk is None or not (np.isfinite(slope) and np.isfinite(inter)) or not 1 <= dim[0] <= 7 \
+    if disk is None or not 1 <= dim[0] <= 7 \
             or nd not in (3, 4) or (nd == 3 and volume is not None) or reader.GetNumberOfComponents() != 1 \
-            or offset < 348 or offset != int(offset) \
+            or offset < start or offset != int(offset) \
             or [int(d) for d in dim[1:dim[0] + 1]] != list(size) + [1] * (dim[0] - nd):
         return None
     if nd == 4:  # one volume of a time series: its own bytes
@@ -373,7 +388,7 @@ def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | 
     direct = out == disk.newbyteorder("=")  # read straight into the array
     step = max(1, (1 << 18) // max(1, nx * ny))  # slabs of z, 256 Ki voxels: little beside the array
     try:
-        with (gzip.open if zipped else open)(path, "rb") as fh:
+        with (gzip.open if zipped else open)(voxels, "rb") as fh:
             fh.seek(int(offset))
             for z0 in range(0, nz, step):
                 n = min(step, nz - z0)
@@ -455,9 +470,19 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
     if arr.ndim != 3:
         raise SceneError(f"scan {path!r} is {arr.ndim}D; rcq renders 3D volumes")
     if arr.dtype.kind == "f":
-        _warn_nifti_nonfinite(path)
-        # as ITK reads them (0 before the rescale: the intercept), the same voxels with a tilt or without
-        arr = np.where(np.isfinite(arr), arr, _nifti_nonfinite_value(img)).astype(arr.dtype)
+        # counted in the voxels read (nibabel read the file a second time for it: the reading peaked at 3.00
+        # times a sheared float32 map) and made, in place, what ITK makes them (0 before the rescale: the
+        # intercept), the same voxels with a tilt or without
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            nan = int(np.count_nonzero(np.isnan(arr)))
+            first = tuple(int(v) for v in np.argwhere(bad)[0][:3])  # the first in nibabel's [x, y, z] order
+            became = _nifti_nonfinite_value(img)
+            _warn_nifti_nonfinite(path, counted=(nan, int(np.count_nonzero(bad)) - nan, first, became))
+            if not arr.flags.writeable:
+                arr = arr.copy()
+            arr[bad] = became
+        del bad
     affine = _nifti_affine(path)
     if affine is None:
         raise SceneError(f"scan {path!r} could not be read: {itk_message}")
@@ -496,13 +521,34 @@ UNITS_MM = {**dict.fromkeys(("mm", "millimeter", "millimeters", "millimetre", "m
 
 def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
     """``scan`` (read by ITK, which takes every NRRD's coordinates as millimetres) in millimetres where the
-    header's ``space units`` say another unit (a micro-CT in "microns": 1000 times too large before)."""
+    header's ``space units`` say another unit (a micro-CT in "microns": 1000 times too large before), or, in a
+    NRRD without a world space, its axes' ``units`` do."""
     try:
         with open(path, "rb") as fh:
             fields, _ = _nrrd_header(fh.read(1 << 16))
     except OSError:
         return scan
+    _warn_nrrd_unknown_spacing(path, fields)
     said = fields.get("space units")
+    if not said and fields.get("units") and "space" not in fields and "space dimension" not in fields:
+        # no world space: the axes' own units, those of their 'spacings' and 'axis mins' (teem's, a micro-CT's
+        # "um"), which ITK does not read either (0.7 "cm" read as 0.7 mm); of the axes ITK makes the image's
+        # (kinds domain, space, time: not a vector's or a list's), the first three; "" (unknown) taken as mm
+        units = re.findall(r'"([^"]*)"', fields["units"])
+        kinds = fields.get("kinds", "").split()
+        if len(kinds) == len(units):
+            units = [u for u, k in zip(units, kinds, strict=True) if k.lower() in ("domain", "space", "time")]
+        units = units[:3]
+        if len(units) == 3 and not any(u.strip() for u in units):
+            return scan
+        if len(units) != 3 or any(u.strip() and u.strip().lower() not in UNITS_MM for u in units):
+            raise SceneError(f"scan {path!r}: its header's units {fields['units']!r} (of its axes' spacings) are "
+                             "not, for each spatial axis, one of mm, um (microns), nm, cm, m (or \"\": unknown, read "
+                             "as mm), each quoted; rcq places a scan in millimetres: correct the header's 'units'")
+        f = np.array([UNITS_MM[u.strip().lower()] if u.strip() else 1.0 for u in units])
+        if np.all(f == 1.0):
+            return scan
+        return _with_affine(scan, np.diag(np.r_[f, 1.0]) @ scan.affine)  # no space: world axis k is index axis k
     if not said:
         return scan
     units = re.findall(r'"([^"]*)"', said) or said.split()
@@ -515,6 +561,29 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
         return scan
     affine = np.diag(np.r_[f, 1.0]) @ scan.affine  # world axis by world axis (RAS and LPS share them)
     return _with_affine(scan, affine)
+
+
+def _warn_nrrd_unknown_spacing(path: str, fields: dict) -> None:
+    """Say which of a NRRD's spatial axes have no spacing (``spacings: 0.7 nan 2.5``, or ``none`` for a
+    domain axis in ``space directions``): ITK reads them as 1 mm, silently."""
+    import warnings
+
+    key = "space directions" if "space directions" in fields else "spacings" if "spacings" in fields else None
+    if key is None:
+        return
+    values = re.findall(r"\([^)]*\)|\S+", fields[key])
+    kinds = fields.get("kinds", "").split()
+    if len(kinds) == len(values):  # ITK's image axes: those of a domain kind (not a vector's or a list's)
+        axes = [k for k in range(len(values)) if kinds[k].lower() in ("domain", "space", "time")][:3]
+    elif len(values) == 3:
+        axes = [0, 1, 2]
+    else:
+        return  # which axis is a vector's (its 'none' and nan expected) the header does not say
+    unknown = [a for a, k in enumerate(axes) if values[k].strip().lower() in ("nan", "none")]
+    if unknown:
+        names = ", ".join("xyz"[a] for a in unknown)
+        warnings.warn(f"scan {path!r}: its header's {key} give no spacing along {names} ({fields[key]!r}): read as "
+                      "1 mm there, as ITK does; if that is not the scan's spacing, correct the header", stacklevel=3)
 
 
 def _data_layout(path: str):
@@ -580,10 +649,16 @@ def _check_data_size(path: str, size, components: int, pixel_id: int) -> None:
                          "sizes, the type or the byte skip); fix the header")
 
 
-def _unreadable(path: str, said: str) -> str:
-    """The message for a file ITK could not read: what its header describes where that much is readable."""
+def _unreadable(path: str, said: str, full: str = "") -> str:
+    """The message for a file ITK could not read (``said``: the last line of its message, ``full`` all of it):
+    what its header describes where that much is readable."""
     import SimpleITK as sitk
 
+    enc = re.search(r'Sorry, (\S+) encoding not available|couldn\'t parse encoding "([^"]*)"', full)
+    if enc:  # NrrdIO (ITK's NRRD reader) reads raw, ascii, hex and gzip: a bzip2 file was said to be truncated
+        return (f"scan {path!r} could not be read: its NRRD encoding {enc.group(1) or enc.group(2)!r} is not one "
+                "ITK's NRRD reader takes (raw, ascii, hex, gzip); save it again with one of those (e.g. teem's "
+                "unu save -f nrrd -e gzip, or Slicer, or SimpleITK.WriteImage(img, path, useCompression=True))")
     reader = sitk.ImageFileReader()
     reader.SetFileName(path)
     try:
@@ -593,6 +668,16 @@ def _unreadable(path: str, said: str) -> str:
 
         hint = not_xml_hint(path, misnamed=True)  # e.g. a .nii that is gzip-compressed (a .nii.gz renamed)
         return f"scan {path!r} could not be read{hint or ': ' + said}"
+    if "Bad direction" in full:  # ITK's "Bad direction, determinant is 0. Refusing to change direction ...",
+        # its last line a row of the matrix: said as the file being truncated before
+        n = reader.GetDimension()
+        axes = np.array(reader.GetDirection(), dtype=np.float64).reshape(n, n).T  # row k: index axis k's direction
+        listed = ", ".join(f"{'xyzt'[k] if k < 4 else k}: ({', '.join(f'{v:g}' for v in a)})"
+                           for k, a in enumerate(axes))
+        return (f"scan {path!r} could not be read: its header's axis directions ({listed}; LPS, as ITK reads "
+                "them) are not independent (determinant 0: two axes along one line, or an axis of length 0), so "
+                "its voxels have no volume; correct the header's directions (NRRD: 'space directions'; "
+                "MetaImage: 'TransformMatrix', row by row the directions of the x, y and z axes)")
     if "spacing" in said.lower():  # ITK's "Refusing to change spacing from [1, 1, 1] to [0.7, 0.7, 0]"
         return (f"scan {path!r} could not be read: its header's voxel spacing is not positive (ITK: {said}); a "
                 "spacing of 0 (or a header field left empty) gives the voxels no size: correct the header's "
@@ -674,7 +759,27 @@ def _read_multiframe_series(folder: str, files, member: str | None, volume: int 
         raise SceneError(f"DICOM series in {folder!r} is {len(files)} enhanced multi-frame files, one volume: "
                          "'volume' (--volume) picks one volume of a 4D series (or file); leave it out, or give one "
                          "of its files to read that file alone")
-    parts = [_read_series_files(folder, [f], None, None) for f in files]
+    # each part read in turn into one array of all the frames (their counts from the headers), then dropped:
+    # the volume held about once (np.concatenate of the parts held it twice: the parts and the result)
+    counts = [_frame_count(f) for f in files]
+    data, parts, at = None, [], 0
+    for f in files:
+        part = _read_series_files(folder, [f], None, None)
+        n = part.data.shape[0]
+        parts.append(SimpleNamespace(origin=part.origin, direction=part.direction, spacing=part.spacing,
+                                     shape_xyz=part.shape_xyz, padding=part.padding, start=at))
+        if data is None:
+            data = np.empty((max(sum(counts), n),) + part.data.shape[1:], part.data.dtype)
+        if part.data.shape[1:] == data.shape[1:]:  # else refused below, naming the part
+            if np.result_type(data.dtype, part.data.dtype) != data.dtype:  # parts of other types (rare)
+                data = data.astype(np.result_type(data.dtype, part.data.dtype))
+            if at + n > data.shape[0]:  # a header's frame count short of the frames read (rare)
+                data = np.concatenate([data[:at], np.empty((at + n - data.shape[0],) + data.shape[1:], data.dtype),
+                                       data[at:]])
+            data[at:at + n] = part.data
+        at += n
+        del part
+    data = data[:at]
     normal = parts[0].direction[:, 2]
     order = sorted(range(len(parts)), key=lambda k: float(np.dot(parts[k].origin, normal)))
     parts, names = [parts[k] for k in order], [os.path.basename(files[k]) for k in order]
@@ -683,7 +788,7 @@ def _read_multiframe_series(folder: str, files, member: str | None, volume: int 
     why = None
     for prev, part, name in zip(parts, parts[1:], names[1:], strict=False):
         gap = part.origin - (prev.origin + prev.direction[:, 2] * prev.spacing[2] * prev.shape_xyz[2])
-        if part.data.shape[1:] != first.data.shape[1:] or not np.allclose(part.spacing, first.spacing, rtol=1e-4) \
+        if part.shape_xyz[:2] != first.shape_xyz[:2] or not np.allclose(part.spacing, first.spacing, rtol=1e-4) \
                 or not np.allclose(part.direction, first.direction, atol=1e-4):
             why = f"{name!r} differs from {names[0]!r} in its frame size, spacing or orientation"
         elif np.linalg.norm(gap) > 1e-3 * step + 1e-4:
@@ -695,11 +800,27 @@ def _read_multiframe_series(folder: str, files, member: str | None, volume: int 
             raise SceneError(f"DICOM series in {folder!r} is {len(parts)} enhanced multi-frame files ({listed}) that "
                              f"are not parts of one volume: {why}; rcq renders one 3D volume: give one of the files "
                              f"(rcq render {os.path.join(folder, names[0])})")
-    dtype = np.result_type(*[p.data.dtype for p in parts])
-    data = np.concatenate([p.data.astype(dtype, copy=False) for p in parts], axis=0)
+    _permute_frames(data, [p.start + i for p in parts for i in range(p.shape_xyz[2])])  # in position order
     pads = {p.padding for p in parts}
     return Scan(data=data, spacing=first.spacing, origin=first.origin, direction=first.direction, source=folder,
                 format="dicom", padding=pads.pop() if len(pads) == 1 else None)
+
+
+def _permute_frames(data: np.ndarray, perm) -> None:
+    """``data[i] = data[perm[i]]`` (of the data before) for every frame i, in place: one frame held aside at a
+    time, following the permutation's cycles."""
+    done = [False] * len(perm)
+    for start in range(len(perm)):
+        if done[start] or perm[start] == start:
+            continue
+        held, i = data[start].copy(), start
+        while True:
+            done[i], j = True, perm[i]
+            if j == start:
+                data[i] = held
+                break
+            data[i] = data[j]
+            i = j
 
 
 def _read_series_files(folder: str, files, member: str | None, volume: int | None) -> Scan:
@@ -1422,7 +1543,9 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
 
 def _check_data_file(path: str) -> None:
     """A detached header (``.mhd``'s ``ElementDataFile``, ``.nhdr``'s ``data file``) whose data file is missing,
-    refused naming it: ITK says only "No such file or directory" (and MetaIO prints a line of its own)."""
+    refused naming it: ITK says only "No such file or directory" (and MetaIO prints a line of its own). So too
+    for a list of files (``LIST``, a slice a file: the names on the lines after it) and a pattern
+    (``slice%03d.raw 1 120 1``: first, last, step), naming the files missing."""
     low = path.lower()
     if low.endswith(".mhd"):
         key = re.compile(r"^\s*ElementDataFile\s*=\s*(.+?)\s*$", re.M)
@@ -1431,14 +1554,36 @@ def _check_data_file(path: str) -> None:
     else:
         return
     with open(path, "rb") as fh:
-        m = key.search(fh.read(1 << 16).decode("latin-1"))
+        text = fh.read(1 << 16).decode("latin-1")
+        m = key.search(text)
+        if m and m.group(1).upper().startswith("LIST") and len(text) == 1 << 16:  # a long list: all its names
+            text += fh.read(64 << 20).decode("latin-1")
     name = m.group(1) if m else ""
-    if not name or name.upper() == "LOCAL" or name.upper().startswith("LIST") or " " in name or "%" in name:
-        return  # inline data, or a list or pattern of files: ITK's to read
-    data = name if os.path.isabs(name) else os.path.join(os.path.dirname(os.path.abspath(path)), name)
-    if not os.path.isfile(data):
+    if name.upper().startswith("LIST"):
+        names = [line.strip() for line in text[m.end():].splitlines() if line.strip()]
+    elif "%" in name:
+        try:
+            fmt, first, last, step = name.split()[:4]
+            first, last, step = int(first), int(last), int(step)
+            names = [fmt % k for k in range(first, last + (1 if step > 0 else -1), step)] if step else []
+        except (ValueError, TypeError):
+            return  # not a pattern this follows: ITK's to read
+    elif not name or name.upper() == "LOCAL" or " " in name:
+        return  # inline data: ITK's to read
+    else:
+        names = [name]
+    folder = os.path.dirname(os.path.abspath(path))
+    where = [n if os.path.isabs(n) else os.path.join(folder, n) for n in names]
+    missing = [n for n, w in zip(names, where, strict=True) if not os.path.isfile(w)]
+    if missing and len(names) == 1:
         raise SceneError(f"scan {path!r} names its data file {name!r}, which does not exist (looked for "
-                         f"{data!r}): put it beside the header or correct the header's file name")
+                         f"{where[0]!r}): put it beside the header or correct the header's file name")
+    if missing:
+        listed = ", ".join(map(repr, missing[:3])) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+        verb = "does" if len(missing) == 1 else "do"
+        raise SceneError(f"scan {path!r} names {len(names)} data files ({name.split()[0]}), of which "
+                         f"{len(missing)} {verb} not exist in {folder!r}: {listed}; put them beside the header or "
+                         "correct the header's file names")
 
 
 def _vtk_array(path: str) -> tuple[str, str | None]:
@@ -1454,7 +1599,41 @@ def is_scan(path: str) -> bool:
     or a DICOM file by its content (PACS exports and CDs name slices ``IM0001``, ``I1000000``: no extension)."""
     path = _vtk_array(path)[0]
     low = path.lower()
-    return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS) or _dicom_by_content(path)
+    return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS) or _dicom_by_content(path) \
+        or _pair_header(path) is not None or (low.endswith(".zraw") and _raw_header(path) is not None)
+
+
+def _raw_header(path: str) -> str | None:
+    """A detached MetaImage (``.mhd``) or NRRD (``.nhdr``) header in the folder of the raw file ``path`` (or
+    MetaImage's compressed ``.zraw``, as SimpleITK writes it) that names it as its one data file
+    (``ElementDataFile = ct.raw``, ``data file: ct.raw``): the one of the same name first; None where none
+    does (a raw file then needs its shape and dtype)."""
+    folder, name = os.path.split(os.path.abspath(path))
+    stem = os.path.splitext(name)[0]
+    try:
+        headers = sorted(f for f in os.listdir(folder) if f.lower().endswith((".mhd", ".nhdr")))
+    except OSError:
+        return None
+    headers.sort(key=lambda f: os.path.splitext(f)[0] != stem)
+    key = re.compile(r"^\s*(?:ElementDataFile\s*=|data ?file\s*:)\s*(.+?)\s*$", re.M | re.I)
+    for header in headers[:200]:
+        try:
+            with open(os.path.join(folder, header), "rb") as fh:
+                m = key.search(fh.read(1 << 16).decode("latin-1"))
+        except OSError:
+            continue
+        if m and os.path.normcase(os.path.join(folder, m.group(1))) == os.path.normcase(os.path.join(folder, name)):
+            return os.path.join(os.path.dirname(path), header)
+    return None
+
+
+def _pair_header(path: str) -> str | None:
+    """The ``.hdr`` beside ``path`` where it is the voxels of a NIfTI or Analyze pair (``X.img``, or gzipped
+    ``X.img.gz``, which ITK reads with its header; it was refused as "gzip-compressed: name it by what it
+    holds"); else None."""
+    low = path.lower()
+    stem = path[:-4] if low.endswith(".img") else path[:-7] if low.endswith(".img.gz") else None
+    return None if stem is None else next((h for h in (stem + ".hdr", stem + ".HDR") if os.path.isfile(h)), None)
 
 
 def _dicom_by_content(path: str) -> bool:
@@ -1483,10 +1662,12 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         raise SceneError(f"scan {path!r} does not exist")
     low = path.lower()
     dicom_file = low.endswith(DICOM_EXTENSIONS) or (shape is None and dtype is None and _dicom_by_content(path))
-    if low.endswith(".img") and shape is None and dtype is None:  # the voxels of a NIfTI pair (SPM's .hdr/.img)
-        header = next((h for h in (path[:-4] + ".hdr", path[:-4] + ".HDR") if os.path.isfile(h)), None)
-        if header is not None:
-            path, low = header, header.lower()
+    if shape is None and dtype is None and _pair_header(path):  # the voxels of a NIfTI pair (SPM's .hdr/.img)
+        path = _pair_header(path)
+        low = path.lower()
+    if shape is None and dtype is None and low.endswith(RAW_EXTENSIONS + (".zraw",)) and _raw_header(path):
+        path = _raw_header(path)  # the voxels of a MetaImage or NRRD: read through the header that names them
+        low = path.lower()
     if low.endswith((".pvd", ".vtm")):  # ParaView's time series or multiblock file: the one .vti it names
         from rcq.io.vtkfile import collection_member
 
@@ -1528,7 +1709,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             sitk.ProcessObject.SetGlobalWarningDisplay(False)  # stderr: rcq places NIfTI by nibabel's affine
         fast = None
         try:
-            if low.endswith((".nii", ".nii.gz")):  # read once, not twice as ITK's reader does
+            if low.endswith((".nii", ".nii.gz", ".hdr")):  # read once, not twice as ITK's reader does
                 reader = sitk.ImageFileReader()
                 reader.SetFileName(path)
                 reader.ReadImageInformation()
@@ -1543,11 +1724,16 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                     raise SceneError(f"scan {path!r} carries its own voxel spacing; 'spacing' is for .npy, .vol "
                                      "and raw files") from None
                 return scan
-            raise SceneError(_unreadable(path, said)) from None
+            raise SceneError(_unreadable(path, said, str(exc))) from None
         finally:
             sitk.ProcessObject.SetGlobalWarningDisplay(shown)
         if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
             _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
+        if low.endswith(".vtk") and img.GetDimension() == 2:  # DIMENSIONS x y 1: ITK's reader drops the z axis
+            from rcq.io.vtkfile import legacy_slab
+
+            slab = legacy_slab(path)
+            img = img if slab is None else sitk.JoinSeries([img], *slab)
         fmt = next(e for e in SITK_EXTENSIONS + (".vtk",) if low.endswith(e)).lstrip(".")
         if fast is None:
             scan = _from_sitk(img, path, fmt, volume)
