@@ -1048,7 +1048,9 @@ class VolumeRenderer:
                 C_probe = dr.zeros(mi.Color3f, n)
                 T_probe = dr.zeros(mi.Float, n)
                 dr.enable_grad(C_probe, T_probe)
-                L_probe = _to_spectrum(C_probe)
+                # physical absorption has no colour (C is None): its radiance is T L_env alone, which renders
+                # in spectral variants too (_to_spectrum refuses them)
+                L_probe = _to_spectrum(C_probe) if colour else dr.zeros(mi.Spectrum, n)
                 if L_env is not None:
                     L_probe = L_probe + T_probe * L_env
                 dr.backward_from(L_probe * mi.Spectrum(dL))

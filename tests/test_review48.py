@@ -1,0 +1,75 @@
+"""review48: rcq as a Mitsuba citizen in Python scripts (mi.traverse, params.update, mi.render with params,
+dr.backward / dr.forward, mi.set_variant, several scenes and threads)."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import rcq
+
+from .conftest import grid_scene
+
+KEY = "cube.interior_medium.sigma_t.data"
+
+
+def _blob(n: int = 16) -> np.ndarray:
+    z, y, x = np.meshgrid(*(np.linspace(-1, 1, n),) * 3, indexing="ij")
+    return (0.05 + np.exp(-3 * (x ** 2 + y ** 2 + z ** 2))).astype(np.float32)
+
+
+@pytest.mark.skipif("llvm_ad_spectral" not in mi.variants(), reason="no llvm_ad_spectral in this build")
+def test_spectral_absorption_differentiates():
+    """A user in ``llvm_ad_spectral`` (physical absorption renders there, as the README and the spectral
+    refusal itself say) took Mitsuba's tutorial steps on a 16^3 grid, 16x16 film: ``dr.enable_grad(params[
+    'cube.interior_medium.sigma_t.data'])``, ``img = mi.render(scene, params)`` (rendered, mean 0.139), then
+    ``dr.backward(loss)``. Before: the backward pass failed with raycast's spectral refusal, "a transfer
+    function's colours, single scattering and back-to-front compositing work in RGB ... Physical mode without
+    scattering (albedo 0) renders in spectral variants", a scene with none of them (the adjoint converted the
+    colour probe that physical mode does not have). Now the gradient comes: reverse mode along a random
+    direction -107.9504, forward mode -107.9504, central differences (h = 1e-3) -107.9502."""
+    try:
+        rcq.set_variant("llvm_ad_spectral")
+        rng = np.random.default_rng(0)
+        direction = rng.random((16, 16, 16, 1)).astype(np.float32)
+        w = mi.TensorXf(rng.random((16, 16, 3)).astype(np.float32))
+        base = _blob()[..., None]
+
+        def load(data=base):
+            d = grid_scene(data[..., 0], env=0.5, res=(16, 16), scale=2.0,
+                           integrator={"type": "raycast", "termination": 0.0})
+            scene = mi.load_dict(d)
+            return scene, mi.traverse(scene)
+
+        scene, params = load()
+        dr.enable_grad(params[KEY])
+        params.update()
+        img = mi.render(scene, params, spp=1, seed=0)  # Mitsuba's way: rendered before, too
+        dr.backward(dr.mean(img, axis=None))
+        assert np.isfinite(np.array(dr.grad(params[KEY]))).all()
+        assert np.abs(np.array(dr.grad(params[KEY]))).max() > 0
+
+        # the same rays both ways (integrator.render / render_backward / render_forward at one seed)
+        scene, params = load()
+        dr.enable_grad(params[KEY])
+        params.update()
+        scene.integrator().render_backward(scene, params, w, 0, seed=3, spp=2)
+        rev = float((np.array(dr.grad(params[KEY])) * direction).sum())
+        scene, params = load()
+        dr.enable_grad(params[KEY])
+        params.update()
+        dr.set_grad(params[KEY], mi.TensorXf(direction))
+        fwd = float((np.array(scene.integrator().render_forward(scene, params, 0, seed=3, spp=2))
+                     * np.array(w)).sum())
+
+        def loss(h):
+            s, _ = load(base + h * direction)
+            return float((np.array(s.integrator().render(s, 0, seed=3, spp=2)) * np.array(w)).sum())
+
+        fd = (loss(1e-3) - loss(-1e-3)) / 2e-3
+        assert abs(rev - fwd) <= 1e-4 * abs(fwd), (rev, fwd)
+        assert abs(rev - fd) <= 2e-3 * abs(fd), (rev, fd)
+    finally:
+        rcq.set_variant("llvm_ad_rgb")
