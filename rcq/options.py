@@ -434,8 +434,12 @@ class RaycastOptions:
                     if key in tf_values:
                         new = np.asarray(tf_values[key], dtype=np.float64)
                         if new.shape != pts[:, cols].shape:
+                            # (no 'tf_points' key: mi.traverse has none; a user told to give one met a KeyError)
                             raise OptionError(f"raycast: '{key}' must keep the shape {pts[:, cols].shape} "
-                                              f"(got {new.shape}); give a new 'tf_points' to change it")
+                                              f"(got {new.shape}): mi.traverse changes the TF's {len(pts)} control "
+                                              "points, not their number; for another number call "
+                                              "scene.integrator().set_options(tf_points=...), then "
+                                              "mi.traverse(scene) again")
                         pts[:, cols] = new
                 if "tf_points_value" in tf_values:
                     transfer.check_float32_distinct(pts[:, 0], "'integrator.tf_points_value'")

@@ -73,3 +73,40 @@ def test_spectral_absorption_differentiates():
         assert abs(rev - fd) <= 2e-3 * abs(fd), (rev, fd)
     finally:
         rcq.set_variant("llvm_ad_rgb")
+
+
+def test_another_number_of_tf_points_says_what_to_call():
+    """A user fitting a 3-point linear TF (16^3 grid, 8x8 film) gave ``params['integrator.tf_points_value']``,
+    ``..._color`` and ``..._alpha`` 4 entries each and called ``params.update()``. The refusal said "give a new
+    'tf_points' to change it"; ``params['integrator.tf_points'] = ...`` then raised ``KeyError`` (mi.traverse
+    has no such key). Now the message says that mi.traverse changes the points, not their number, and names
+    ``scene.integrator().set_options(tf_points=...)`` and ``mi.traverse(scene)`` again; doing that renders the
+    4-point TF as a fresh load of it does (max difference 0) and its new arrays take updates."""
+    from rcq.errors import OptionError
+
+    pts3, pts4 = "0 0 0 0 0; 0.5 1 0.5 0 0.3; 1 1 1 1 1", "0 0 0 0 0; 0.3 1 0.5 0 0.3; 0.6 0 1 0 0.5; 1 1 1 1 1"
+
+    def load(pts):
+        return mi.load_dict(grid_scene(_blob(), env=0.5, res=(8, 8),
+                                       integrator={"type": "raycast", "tf": "linear", "tf_points": pts}))
+
+    scene = load(pts3)
+    params = mi.traverse(scene)
+    assert "integrator.tf_points" not in params
+    params["integrator.tf_points_value"] = mi.Float([0, 0.3, 0.6, 1])
+    params["integrator.tf_points_color"] = mi.Color3f([0, 1, 0, 1], [0, 0.5, 1, 1], [0, 0, 0, 1])
+    params["integrator.tf_points_alpha"] = mi.Float([0, 0.3, 0.5, 1])
+    with pytest.raises(OptionError) as info:
+        params.update()
+    msg = str(info.value)
+    assert "must keep the shape (3,)" in msg and "not their number" in msg, msg
+    assert "set_options(tf_points=" in msg and "mi.traverse(scene) again" in msg, msg
+    assert "give a new 'tf_points'" not in msg
+    np.testing.assert_allclose(np.array(params["integrator.tf_points_alpha"]), [0, 0.3, 1], atol=1e-7)
+    # what the message says, done
+    scene.integrator().set_options(tf_points=pts4)
+    params = mi.traverse(scene)
+    assert np.abs(np.array(mi.render(scene)) - np.array(mi.render(load(pts4)))).max() == 0
+    params["integrator.tf_points_alpha"] = mi.Float([0, 0.2, 0.5, 1])
+    params.update()
+    np.testing.assert_allclose(scene.integrator().options.tf.points[:, 4], [0, 0.2, 0.5, 1], atol=1e-7)
