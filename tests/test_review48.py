@@ -110,3 +110,37 @@ def test_another_number_of_tf_points_says_what_to_call():
     params["integrator.tf_points_alpha"] = mi.Float([0, 0.2, 0.5, 1])
     params.update()
     np.testing.assert_allclose(scene.integrator().options.tf.points[:, 4], [0, 0.2, 0.5, 1], atol=1e-7)
+
+
+def test_a_grid_tensor_of_the_wrong_rank_names_the_key_and_the_shape_to_give():
+    """A script assigned ``params['cube.interior_medium.sigma_t.data'] = mi.TensorXf(a)`` with a (16, 16, 16)
+    array (no channel axis), caught Mitsuba's "Texture::update_inplace(): tensor dimension must equal texture
+    dimension plus one" at ``params.update()`` and rendered on. Before: "'sigma_t' grid has unexpected shape
+    (16, 16, 16)" (neither the key nor the shape wanted). Now the SceneError names the key
+    'cube.interior_medium.sigma_t.data' and the (Z, Y, X, 1) tensor to give; the channel and empty-grid
+    messages name the key too (where the shape has an id; '...sigma_t.data' where it has none)."""
+    from rcq.errors import SceneError
+
+    def cause(e):
+        while e.__cause__ is not None:
+            e = e.__cause__
+        return e
+
+    scene = mi.load_dict(grid_scene(_blob(), env=0.5, res=(8, 8)))
+    params = mi.traverse(scene)
+    params[KEY] = mi.TensorXf(_blob())
+    with pytest.raises(RuntimeError, match="update_inplace"):  # Mitsuba's own refusal
+        params.update()
+    with pytest.raises(RuntimeError) as info:
+        mi.render(scene)
+    err = cause(info.value)
+    assert isinstance(err, SceneError), repr(err)
+    assert "shape (16, 16, 16)" in str(err) and f"'{KEY}' a (Z, Y, X, 1) tensor" in str(err), str(err)
+    params[KEY] = mi.TensorXf(np.repeat(_blob()[..., None], 3, axis=-1))
+    params.update()
+    with pytest.raises(RuntimeError) as info:
+        mi.render(scene)
+    assert "3 channels" in str(cause(info.value)) and f"'{KEY}'" in str(cause(info.value))
+    params[KEY] = mi.TensorXf(_blob()[..., None])
+    params.update()
+    assert np.isfinite(np.array(mi.render(scene))).all()

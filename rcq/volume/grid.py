@@ -571,17 +571,20 @@ def _grid_of(shape, data_format: str) -> Grid:
         _check_memory(tensor.shape)
         data = np.array(tensor, dtype=np.float32)
         device = _device_values(tensor)
-    if data.ndim != 4:
-        raise SceneError(f"'sigma_t' grid has unexpected shape {data.shape}")
+    # mi.traverse's key of the grid, where the shape has an id (a load_dict key, an XML id)
+    key = f"'{shape.id()}.interior_medium.sigma_t.data'" if shape.id() else "'...sigma_t.data'"
+    if data.ndim != 4:  # a (Z, Y, X) tensor left by params.update() after Mitsuba's own refusal of it
+        raise SceneError(f"the 'sigma_t' grid has shape {tuple(data.shape)}: give mi.traverse's {key} a "
+                         "(Z, Y, X, 1) tensor (one channel)")
     if data.shape[3] != 1:
         raise SceneError(
             f"the 'sigma_t' grid has {data.shape[3]} channels; the ray caster needs one "
             "(a scalar field). Select one channel when writing the .vol file, or give "
-            f"mi.traverse's '...sigma_t.data' a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})."
+            f"mi.traverse's {key} a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})."
         )
     if 0 in data.shape[:3]:  # an empty tensor given through params.update() (XML cannot make one)
         raise SceneError(f"the 'sigma_t' grid is empty (shape {tuple(data.shape)}): give mi.traverse's "
-                         "'...sigma_t.data' a (Z, Y, X, 1) tensor with at least one voxel along each axis")
+                         f"{key} a (Z, Y, X, 1) tensor with at least one voxel along each axis")
     data = data[..., 0]
     _check_finite(data)
     albedo, albedo_rgb = _albedo(params, None)
