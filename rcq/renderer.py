@@ -1036,7 +1036,8 @@ class VolumeRenderer:
         with dr.suspend_grad():
             if one_pass:  # TF mode (a colour); the final state comes at the replay's end
                 colour, T, acc = True, None, None
-                L_env = self._environment_radiance(scene, ray, mi.Bool(True))
+                # as trace() has it: hide_emitters leaves the environment seen directly out of the image
+                L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True))
             else:
                 C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
                                             None if sampler is None else sampler.clone(),

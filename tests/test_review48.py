@@ -144,3 +144,66 @@ def test_a_grid_tensor_of_the_wrong_rank_names_the_key_and_the_shape_to_give():
     params[KEY] = mi.TensorXf(_blob()[..., None])
     params.update()
     assert np.isfinite(np.array(mi.render(scene))).all()
+
+
+_TF4 = "0 0 0 0 0; 0.3 0.2 0.5 0.9 0.2; 0.6 0.9 0.5 0.1 0.5; 1 1 1 1 1"
+
+
+@pytest.mark.parametrize("key, opts", [
+    ("integrator.tf_points_alpha", {}),
+    ("integrator.tf_points_color", {}),
+    ("integrator.tf_points_alpha", {"order": "pre"}),
+    ("integrator.ambient", {"shading": "phong"}),
+])
+def test_hide_emitters_gradient_leaves_the_environment_out(key, opts):
+    """``hide_emitters=True`` on a linear-TF raycast (16^3 grid, 12x12 film, a constant sky of 0.5): the image
+    leaves the sky out, so more opacity makes it brighter. Before: ``dr.backward`` through the TF's opacities
+    gave the gradient of the image *with* the sky (the one-pass adjoint evaluated the environment whatever
+    hide_emitters said): along points 1 and 2, -28.60 where forward mode gives +9.2746 and central
+    differences of the rendered image +9.2754. Now reverse mode gives +9.2746. The other cases (colours,
+    pre-classified opacities, a Phong coefficient) were right before and are kept as checks."""
+    def load(points=None, ambient=None):
+        integ = {"type": "raycast", "tf": "linear", "tf_points": _TF4, "termination": 0.0, "hide_emitters": True,
+                 **opts}
+        d = grid_scene(_blob(), env=0.5, res=(12, 12), integrator=integ,
+                       sensor={"type": "perspective", "fov": 40,
+                               "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 4], target=[0, 0, 0],
+                                                                          up=[0, 1, 0]),
+                               "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}}})
+        d["sun"] = {"type": "directional", "direction": [0, -1, -1]}
+        scene = mi.load_dict(d)
+        return scene, mi.traverse(scene)
+
+    scene, params = load()
+    base = np.array(params[key])
+    direction = np.zeros_like(base)
+    if key.endswith("alpha"):
+        direction[1:3] = [0.4, 0.6]
+    elif key.endswith("color"):
+        direction[:, 1:3] = [[0.3, -0.5], [0.2, 0.4], [0.5, 0.3]]  # channels x points, inside (0, 1)
+    else:
+        direction[:] = 1.0
+    w = np.random.default_rng(0).random((12, 12, 3)).astype(np.float32)
+    dr.enable_grad(params[key])
+    params.update()
+    scene.integrator().render_backward(scene, params, mi.TensorXf(w), 0, seed=1, spp=2)
+    rev = float((np.array(dr.grad(params[key])) * direction).sum())
+
+    def as_param(v):
+        return mi.Color3f(*v) if key.endswith("color") else mi.Float(v)
+
+    scene, params = load()
+    dr.enable_grad(params[key])
+    params.update()
+    dr.set_grad(params[key], as_param(direction))
+    fwd = float((np.array(scene.integrator().render_forward(scene, params, 0, seed=1, spp=2)) * w).sum())
+
+    def loss(h):
+        s, p = load()
+        p[key] = as_param(base + h * direction)
+        p.update()
+        return float((np.array(s.integrator().render(s, 0, seed=1, spp=2)) * w).sum())
+
+    fd = (loss(1e-3) - loss(-1e-3)) / 2e-3
+    assert abs(rev - fwd) <= 1e-4 * abs(fwd) + 1e-5, (rev, fwd)
+    assert abs(rev - fd) <= 2e-3 * abs(fd) + 1e-3, (rev, fd)
