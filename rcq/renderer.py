@@ -1050,11 +1050,13 @@ class VolumeRenderer:
                 T_probe = dr.zeros(mi.Float, n)
                 dr.enable_grad(C_probe, T_probe)
                 # physical absorption has no colour (C is None): its radiance is T L_env alone, which renders
-                # in spectral variants too (_to_spectrum refuses them)
-                L_probe = _to_spectrum(C_probe) if colour else dr.zeros(mi.Spectrum, n)
+                # in spectral variants too (_to_spectrum refuses them); with hide_emitters it is 0 (the opacity
+                # AOV's adjoint, below, is then all there is)
+                L_probe = _to_spectrum(C_probe) if colour else None
                 if L_env is not None:
-                    L_probe = L_probe + T_probe * L_env
-                dr.backward_from(L_probe * mi.Spectrum(dL))
+                    L_probe = T_probe * L_env if L_probe is None else L_probe + T_probe * L_env
+                if L_probe is not None:
+                    dr.backward_from(L_probe * mi.Spectrum(dL))
                 dC, dT = dr.grad(C_probe), dr.grad(T_probe)
             if d_opacity is not None:
                 dT = dT - d_opacity
