@@ -1034,7 +1034,8 @@ class VolumeRenderer:
         with dr.suspend_grad():
             if one_pass:  # TF mode (a colour); the final state comes at the replay's end
                 colour, T, acc = True, None, None
-                L_env = self._environment_radiance(scene, ray, mi.Bool(True))
+                # as trace() has it: hide_emitters leaves the environment seen directly out of the image
+                L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True))
             else:
                 C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
                                             None if sampler is None else sampler.clone(),
@@ -1046,10 +1047,14 @@ class VolumeRenderer:
                 C_probe = dr.zeros(mi.Color3f, n)
                 T_probe = dr.zeros(mi.Float, n)
                 dr.enable_grad(C_probe, T_probe)
-                L_probe = _to_spectrum(C_probe)
+                # physical absorption has no colour (C is None): its radiance is T L_env alone, which renders
+                # in spectral variants too (_to_spectrum refuses them); with hide_emitters it is 0 (the opacity
+                # AOV's adjoint, below, is then all there is)
+                L_probe = _to_spectrum(C_probe) if colour else None
                 if L_env is not None:
-                    L_probe = L_probe + T_probe * L_env
-                dr.backward_from(L_probe * mi.Spectrum(dL))
+                    L_probe = T_probe * L_env if L_probe is None else L_probe + T_probe * L_env
+                if L_probe is not None:
+                    dr.backward_from(L_probe * mi.Spectrum(dL))
                 dC, dT = dr.grad(C_probe), dr.grad(T_probe)
             if d_opacity is not None:
                 dT = dT - d_opacity
