@@ -56,20 +56,22 @@ if _util.find_spec("rcq.plugins") is None or _util.find_spec("rcq.scenes") is No
     raise ImportError(_message, name="rcq")
 
 from rcq import backend as _backend  # noqa: E402
+from rcq.errors import sigint_held as _sigint_held  # noqa: E402
 
-_backend.configure_llvm()
+with _sigint_held():  # a Ctrl-C in the imports below (0.6 s) is acted on after them, not inside Dr.Jit's C++
+    _backend.configure_llvm()
 
-with _backend.quiet_llvm_init():  # Dr.Jit's lines about the library rcq already refused (a path of rcq's own)
-    import mitsuba as _mi  # noqa: E402  (must follow configure_llvm)
+    with _backend.quiet_llvm_init():  # Dr.Jit's lines about the library rcq already refused (a path of rcq's own)
+        import mitsuba as _mi  # noqa: E402  (must follow configure_llvm)
 
-from rcq.errors import BackendError, OptionError, RcqError, SceneError  # noqa: E402
-from rcq.optics.composite.api import composite  # noqa: E402
-from rcq.optics.composite.twins import composite_int_ref, composite_ref  # noqa: E402
-from rcq.plugins import register  # noqa: E402
+    from rcq.errors import BackendError, OptionError, RcqError, SceneError  # noqa: E402
+    from rcq.optics.composite.api import composite  # noqa: E402
+    from rcq.optics.composite.twins import composite_int_ref, composite_ref  # noqa: E402
+    from rcq.plugins import register  # noqa: E402
 
-__version__ = "0.1.0"
+    __version__ = "0.1.0"
 
-register()
+    register()
 
 __all__ = [
     "BackendError", "OptionError", "RcqError", "SceneError", "composite", "composite_int_ref",
@@ -85,4 +87,4 @@ def set_variant(variant: str | None = None) -> str:
     return _backend.set_variant(variant)
 
 
-del _mi, _os, _util
+del _mi, _os, _sigint_held, _util

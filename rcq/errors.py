@@ -40,6 +40,49 @@ def interruption(exc: BaseException) -> KeyboardInterrupt | None:
     return None
 
 
+def _run_as_the_command() -> bool:
+    """Whether this process is the ``rcq`` command (the console script, or ``python -m rcq``)."""
+    main = sys.modules.get("__main__")
+    if os.path.basename(getattr(main, "__file__", None) or "") == "rcq":
+        return True
+    argv = list(getattr(sys, "orig_argv", []))
+    return any(a == "-m" and argv[i + 1:i + 2] == ["rcq"] or a == "-mrcq" for i, a in enumerate(argv))
+
+
+class sigint_held:  # noqa: N801 - used as a context manager, as contextlib's are
+    """Hold a Ctrl-C (SIGINT) while rcq imports Dr.Jit and Mitsuba, and act on it once they are in. A
+    KeyboardInterrupt raised inside their extensions' initialisation (C++ calling Python) aborted the process
+    ('terminate called after throwing nanobind::python_error', exit -6), or left a half-made module ('name
+    _drjit_ext is not defined'), or gave a traceback and exit -2 (a Ctrl-C in the first 0.6 s of
+    ``rcq sweep ...``). Held, it becomes ``rcq: interrupted`` and exit 130 for the command, and a plain
+    KeyboardInterrupt at the end of ``import rcq`` for a program. Only in the main thread, and only where
+    SIGINT has Python's own handler (a program's own handler, or SIGINT ignored, is left alone)."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self._held, self._old = [], None
+        if threading.current_thread() is threading.main_thread() \
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            self._old = signal.signal(signal.SIGINT, lambda *_: self._held.append(True))
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        import signal
+
+        if self._old is None:
+            return False
+        command = self._held and kind is None and _run_as_the_command()
+        signal.signal(signal.SIGINT, signal.SIG_IGN if command else self._old)  # the command's status is decided
+        if not self._held or kind is not None:  # an import that failed says why, as before
+            return False
+        if command:
+            print("rcq: interrupted: while rcq was starting (nothing done)", file=sys.stderr)
+            raise SystemExit(130)
+        raise KeyboardInterrupt
+
+
 def no_space(exc: BaseException) -> bool:
     """Whether ``exc`` (or its chain) is a full disk or an exceeded quota: an OSError's errno, or the words
     of a writer that wraps it (OpenEXR: 'Failed to write pixel data to image file "...". No space left on
