@@ -46,3 +46,33 @@ def test_ctrl_c_while_rcq_imports_is_an_interrupt_not_a_crash(tmp_path, how):
         assert p.returncode == 130, p.stderr
         assert p.stderr.strip().splitlines() == ["rcq: interrupted: while rcq was starting (nothing done)"], \
             p.stderr
+
+
+def test_a_sweep_into_a_folder_holding_a_rendered_image_is_not_refused(tmp_path, capsys):
+    """The user renders the demo into their output folder (``rcq render demo -D res=16 -o out/demo.exr``,
+    which writes demo.exr and demo.png), keeps a notes.json there, then sweeps into the same folder
+    (``rcq sweep demo --param f=1,2 -D res=16 -o out``). Before: exit 2, "'out' holds a sweep of (an
+    unrecorded scene), not of .../demo.xml; choose another folder or pass --fresh to replace it", though
+    the folder held no sweep (any .exr or .json counted as one) and --fresh removed nothing of it. Now the
+    sweep runs beside them (exit 0) and leaves demo.exr, demo.png and notes.json byte for byte; a folder
+    with a file the sweep would overwrite (an image of the name of one of its images, f-1.exr, or a
+    record) is still refused, that file untouched."""
+    from rcq.cli import main
+
+    out = tmp_path / "out"
+    assert main(["render", "demo", "-D", "res=16", "-o", str(out / "demo.exr")]) == 0
+    (out / "notes.json").write_text('{"what": "my notes"}', encoding="utf-8")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    capsys.readouterr()
+    sweep = ["sweep", "demo", "--param", "f=1,2", "-D", "res=16", "-q", "-o"]
+    assert main(sweep + [str(out)]) == 0, capsys.readouterr().err
+    assert {n: (out / n).read_bytes() for n in before} == before
+    assert (out / "f-2.exr").is_file() and (out / "results.json").is_file()
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "f-1.exr").write_bytes(before["demo.exr"])  # an image of their own under a name the sweep writes
+    capsys.readouterr()
+    assert main(sweep + [str(theirs)]) == 2
+    assert "holds a sweep of" in capsys.readouterr().err
+    assert sorted(p.name for p in theirs.iterdir()) == ["f-1.exr"]
+    assert (theirs / "f-1.exr").read_bytes() == before["demo.exr"]

@@ -367,7 +367,34 @@ def _sweep_outputs(out_dir: str) -> list[str]:
 _TABLES = ("results.csv", "contact_sheet.png", "reference.png")
 
 
-def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progress=None) -> None:
+def _a_sweeps(out_dir: str, n: str, stems=()) -> bool:
+    """Whether ``n`` in a folder without a manifest is (or may be) a sweep's: its tables (results.json, .csv,
+    the sheet: a sweep would overwrite them), a record (a JSON object with a ``config``) or the EXR beside
+    one, or an image named as one of this sweep's, ``stems`` (it would be overwritten). Other files (``rcq
+    render``'s demo.exr and demo.png, the user's notes.json) are not: a sweep writes only files of its own
+    names beside them (review47: a folder holding one rendered image was refused as
+    holding "a sweep of (an unrecorded scene)", --fresh offered "to replace it", which removed nothing)."""
+    if n.startswith(".rcq-"):  # rcq's own temporary files claim nothing
+        return False
+    if n in _TABLES or n == "results.json":
+        return True
+    if os.path.splitext(n)[1] in (".exr", ".png") and os.path.splitext(n)[0].removeprefix("diff_") in stems:
+        return True
+    if n.endswith(".exr"):
+        n = n[:-4] + ".json"
+    elif not n.endswith(".json"):
+        return False
+    try:
+        if os.path.getsize(os.path.join(out_dir, n)) > 1 << 20:  # a record is a few KB: a data file is not one
+            return False
+        with open(os.path.join(out_dir, n), encoding="utf-8") as fh:
+            rec = json.load(fh)
+    except (OSError, ValueError):
+        return False
+    return isinstance(rec, dict) and "config" in rec
+
+
+def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progress=None, stems=()) -> None:
     """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it.
     ``lock`` (:class:`rcq.io.images.FolderLock`): taken once the folder exists, before anything in it moves."""
     from rcq.analysis.provenance import file_digest
@@ -393,8 +420,7 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
                     if progress is not None:
                         progress(f"{out_dir} holds a sweep of {held}: the same content as {here}, taken as its sweep")
                     held = here
-        elif any((n.endswith((".exr", ".json")) or n in _TABLES) and not n.startswith(".rcq-")
-                 for n in os.listdir(out_dir)):  # rcq's own temporary files claim nothing
+        elif any(_a_sweeps(out_dir, n, stems) for n in os.listdir(out_dir)):
             held = "(an unrecorded scene)"
         if held is not None and held != here:
             if not fresh:
@@ -555,7 +581,9 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     try:  # in this process, the scenes checked are the ones rendered
         masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial)
         data = _data_digests(scene_path, params, defines, reference, progress)  # checked later (review31)
-        _claim_folder(out_dir, scene_path, fresh, _lock, progress)
+        stems = {config_name(dict(zip([n for n, _ in params], v, strict=True)))
+                 for v in itertools.product(*(v for _, v in params))} | {"reference"}
+        _claim_folder(out_dir, scene_path, fresh, _lock, progress, stems)
     except BaseException:
         if serial:
             distribute.STATE["cache"].clear()
