@@ -845,6 +845,10 @@ def main(argv=None) -> int:
 
 def _main(argv) -> int:
     try:
+        from rcq.errors import STARTING, sigint_held
+
+        if sigint_held.release():  # a Ctrl-C while the command started (importing rcq.cli)
+            return _interrupted(KeyboardInterrupt(STARTING), argv)
         try:
             parser = build_parser()
             parser.argv = list(sys.argv[1:] if argv is None else argv)

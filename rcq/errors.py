@@ -55,8 +55,13 @@ class sigint_held:  # noqa: N801 - used as a context manager, as contextlib's ar
     ('terminate called after throwing nanobind::python_error', exit -6), or left a half-made module ('name
     _drjit_ext is not defined'), or gave a traceback and exit -2 (a Ctrl-C in the first 0.6 s of
     ``rcq sweep ...``). Held, it becomes ``rcq: interrupted`` and exit 130 for the command, and a plain
-    KeyboardInterrupt at the end of ``import rcq`` for a program. Only in the main thread, and only where
-    SIGINT has Python's own handler (a program's own handler, or SIGINT ignored, is left alone)."""
+    KeyboardInterrupt at the end of ``import rcq`` for a program. In the command the hold lasts on until
+    :func:`rcq.cli.main` ends it (:meth:`release`): the rest of its start (importing ``rcq.cli``) is covered
+    too. Only in the main thread, and only where SIGINT has Python's own handler (a program's own handler,
+    or SIGINT ignored, is left alone)."""
+
+    #: the command's hold, kept past ``import rcq`` until :meth:`release`
+    kept = None
 
     def __enter__(self):
         import signal
@@ -73,14 +78,32 @@ class sigint_held:  # noqa: N801 - used as a context manager, as contextlib's ar
 
         if self._old is None:
             return False
-        command = self._held and kind is None and _run_as_the_command()
-        signal.signal(signal.SIGINT, signal.SIG_IGN if command else self._old)  # the command's status is decided
-        if not self._held or kind is not None:  # an import that failed says why, as before
+        if kind is None and _run_as_the_command():
+            if self._held:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)  # the command's status is decided
+                print(f"rcq: interrupted: {STARTING}", file=sys.stderr)
+                raise SystemExit(130)
+            sigint_held.kept = self
             return False
-        if command:
-            print("rcq: interrupted: while rcq was starting (nothing done)", file=sys.stderr)
-            raise SystemExit(130)
-        raise KeyboardInterrupt
+        signal.signal(signal.SIGINT, self._old)
+        if self._held and kind is None:  # an import that failed says why, as before
+            raise KeyboardInterrupt
+        return False
+
+    @classmethod
+    def release(cls) -> bool:
+        """End the command's hold (Python's handler back); whether a Ctrl-C came during it."""
+        import signal
+
+        hold, cls.kept = cls.kept, None
+        if hold is None:
+            return False
+        signal.signal(signal.SIGINT, hold._old)
+        return bool(hold._held)
+
+
+#: what ``rcq: interrupted`` says of a Ctrl-C held by :class:`sigint_held`
+STARTING = "while rcq was starting (nothing done)"
 
 
 def no_space(exc: BaseException) -> bool:

@@ -6,13 +6,13 @@ import sys
 
 import pytest
 
-#: a sitecustomize that sends this process a SIGINT as Dr.Jit starts to be imported (inside ``import rcq``):
-#: a Ctrl-C at that moment, deterministically
+#: a sitecustomize that sends this process a SIGINT as MODULE starts to be imported: a Ctrl-C at that moment,
+#: deterministically (drjit: inside ``import rcq``; argparse: after it, as the command imports rcq.cli)
 _CTRL_C_IN_IMPORT = """
 import os, signal, sys
 
 def _hook(event, args):
-    if event == "import" and args[0] == "drjit" and not getattr(_hook, "done", False):
+    if event == "import" and args[0] == "MODULE" and not getattr(_hook, "done", False):
         _hook.done = True
         os.kill(os.getpid(), signal.SIGINT)
 
@@ -20,17 +20,21 @@ sys.addaudithook(_hook)
 """
 
 
-@pytest.mark.parametrize("how", ["python -m rcq", "rcq", "import rcq"])
-def test_ctrl_c_while_rcq_imports_is_an_interrupt_not_a_crash(tmp_path, how):
+@pytest.mark.parametrize(("how", "module"), [("python -m rcq", "drjit"), ("rcq", "drjit"), ("import rcq", "drjit"),
+                                             ("python -m rcq", "argparse"), ("rcq", "argparse")])
+def test_ctrl_c_while_rcq_imports_is_an_interrupt_not_a_crash(tmp_path, how, module):
     """The user starts ``rcq sweep iso ...`` (or ``python -m rcq ...``) and presses Ctrl-C at once, within
     the first 0.6 s, while rcq imports Dr.Jit and Mitsuba. Before: a KeyboardInterrupt traceback and exit -2
     (killed by SIGINT), 9 of 10 Ctrl-C's sent 0.3 to 0.8 s after the start; sent inside Dr.Jit's
     extension init, 'terminate called after throwing nanobind::python_error' and exit -6, or a
     "NameError: name '_drjit_ext' is not defined". Now: the Ctrl-C is held until the imports are done, then
     ``rcq: interrupted: ...`` and exit 130, as for a Ctrl-C later (10 of 10 from 0.15 s on; before 0.1 s the
-    Ctrl-C lands in Python's own start-up, the editable install's .pth file, before any code of rcq's). A
-    program's ``import rcq`` gets a plain KeyboardInterrupt at the end of the import (no abort)."""
-    (tmp_path / "sitecustomize.py").write_text(_CTRL_C_IN_IMPORT)
+    Ctrl-C lands in Python's own start-up, the editable install's .pth file, before any code of rcq's). The
+    hold lasts until the command's main() starts: a Ctrl-C as rcq.cli is imported, after ``import rcq``
+    (1 of 40 Ctrl-C's 2 to 6 s into a sweep on a loaded machine: exit -2 and a traceback ending at the
+    console script's ``from rcq.cli import main``), is an interrupt too. A program's ``import rcq`` gets a
+    plain KeyboardInterrupt at the end of the import (no abort)."""
+    (tmp_path / "sitecustomize.py").write_text(_CTRL_C_IN_IMPORT.replace("MODULE", module))
     env = dict(os.environ, PYTHONPATH=str(tmp_path))
     bits = ["bits", "--epsilon", "0.1", "--samples-per-voxel", "1"]
     cmd = {"python -m rcq": [sys.executable, "-m", "rcq", *bits],
