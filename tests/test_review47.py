@@ -80,3 +80,49 @@ def test_a_sweep_into_a_folder_holding_a_rendered_image_is_not_refused(tmp_path,
     assert "holds a sweep of" in capsys.readouterr().err
     assert sorted(p.name for p in theirs.iterdir()) == ["f-1.exr"]
     assert (theirs / "f-1.exr").read_bytes() == before["demo.exr"]
+
+
+def test_an_exr_cut_short_by_a_full_disk_is_an_error_not_a_file(tmp_path, monkeypatch, capsys):
+    """The user renders over an earlier image on a nearly full disk (``rcq render iso -D res=16 -o x.exr``,
+    measured on a full 64 KB tmpfs). OpenEXR loses the last buffered bytes as the file closes and says
+    nothing: before, a 0-byte x.exr was renamed over the earlier one (its content lost) and only the PNG's
+    write failed ('[Errno 28] No space left on device'). Now a written EXR is read back where the disk has
+    little space left (under 256 MB, or twice the file), and one cut short is ENOSPC: the earlier x.exr
+    stays byte for byte and no temporary file is left. Here OpenEXR's silent loss is imitated (the written
+    file cut to 0 bytes) and the disk is taken as nearly full."""
+    import types
+
+    import OpenEXR
+
+    from rcq.cli import main
+    from rcq.io import images
+
+    class File:
+        def __init__(self, *args, **kw):
+            self._f = OpenEXR.File(*args, **kw)
+            self._writing = len(args) == 2
+
+        def __enter__(self):
+            self._f.__enter__()
+            return self
+
+        def __exit__(self, *exc):
+            return self._f.__exit__(*exc)
+
+        def write(self, path):
+            self._f.write(path)
+            os.truncate(path, 0)  # what a full disk left of a 16x16 render's EXR
+
+        def __getattr__(self, name):
+            return getattr(self._f, name)
+
+    fake = types.ModuleType("OpenEXR")
+    fake.__dict__.update({k: getattr(OpenEXR, k) for k in dir(OpenEXR) if not k.startswith("__")}, File=File)
+    monkeypatch.setitem(sys.modules, "OpenEXR", fake)
+    monkeypatch.setattr(images, "LOW_SPACE_BYTES", 1 << 62)
+    (tmp_path / "x.exr").write_bytes(b"the earlier render")
+    assert main(["render", "iso", "-D", "res=16", "-o", str(tmp_path / "x.exr")]) == 2
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and "x.exr" in err, err
+    assert (tmp_path / "x.exr").read_bytes() == b"the earlier render"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.exr"]

@@ -345,6 +345,35 @@ def write_exr(path: str, img, names=None, *, opacity_alpha: bool = False) -> Non
     with atomic_path(path, ".exr") as tmp:
         with OpenEXR.File(header, channels) as f:
             f.write(tmp)
+        _check_written(tmp, path)
+
+
+#: free space under which a written EXR is read back (:func:`_check_written`)
+LOW_SPACE_BYTES = 256 << 20
+
+
+def _check_written(tmp: str, path: str) -> None:
+    """Raise ENOSPC where OpenEXR's write of ``tmp`` (for ``path``) lost its end. OpenEXR says nothing when the
+    last buffered bytes fail to reach the disk as the file closes: on a full disk a 16x16 render's EXR was
+    written as 0 bytes without an error, and renamed over the user's earlier ``x.exr`` (review47). Where the
+    file system has little space left, the file is read back whole (a fifth of the write's time); elsewhere
+    one ``statvfs``."""
+    import OpenEXR
+
+    try:
+        st = os.statvfs(os.path.dirname(os.path.abspath(tmp)))
+        low = st.f_bavail * st.f_frsize < max(LOW_SPACE_BYTES, 2 * os.path.getsize(tmp))
+    except OSError:
+        low = True
+    if not low:
+        return
+    try:
+        with OpenEXR.File(tmp) as f:
+            for ch in f.channels().values():
+                np.asarray(ch.pixels)
+    except Exception as exc:  # noqa: BLE001 - OpenEXR raises plain exceptions
+        raise OSError(errno.ENOSPC, f"No space left on device (the EXR written was cut short: {type(exc).__name__})",
+                      path) from None
 
 
 def read_exr(path: str) -> np.ndarray:
