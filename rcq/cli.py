@@ -82,6 +82,22 @@ def _friendly(exc: BaseException) -> str:
     return _one_line(text) or type(exc).__name__
 
 
+def _no_space(exc: BaseException, output) -> str | None:
+    """A full disk (or quota) that no command's own words say: where, and what to do (review47: 'rcq sweep',
+    'compare', 'precision', 'render' into a full disk said '[Errno 28] No space left on device' alone, naming
+    no file or folder)."""
+    from rcq.errors import RcqError, no_space
+
+    if isinstance(exc, RcqError) or not no_space(exc):
+        return None
+    what = next((e for e in (exc, exc.__cause__, exc.__context__) if isinstance(e, OSError)), exc)
+    name = getattr(what, "filename", None) or output
+    where = f" of {name!r}" if name else ""
+    why = str(getattr(what, "strerror", None) or what)
+    why = "" if why == "No space left on device" else f" ({why})"
+    return f"no space left on the device{where}{why}; free some space and run the same command again"
+
+
 def _interruption(exc: BaseException):
     """The KeyboardInterrupt in ``exc``'s chain, or None (as :func:`rcq.errors.interruption`, without
     importing rcq where its import is what failed)."""
@@ -844,6 +860,7 @@ def main(argv=None) -> int:
 
 
 def _main(argv) -> int:
+    args = None
     try:
         from rcq.errors import STARTING, sigint_held
 
@@ -876,7 +893,7 @@ def _main(argv) -> int:
     except Exception as exc:  # one clear line instead of a traceback
         if _interruption(exc) is not None:  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
             return _interrupted(_interruption(exc), argv)
-        print(f"rcq: error: {_friendly(exc)}", file=sys.stderr)
+        print(f"rcq: error: {_no_space(exc, getattr(args, 'output', None)) or _friendly(exc)}", file=sys.stderr)
         if os.environ.get("RCQ_DEBUG"):
             raise
         return 2

@@ -126,3 +126,26 @@ def test_an_exr_cut_short_by_a_full_disk_is_an_error_not_a_file(tmp_path, monkey
     assert "No space left on device" in err and "x.exr" in err, err
     assert (tmp_path / "x.exr").read_bytes() == b"the earlier render"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.exr"]
+
+
+def test_a_full_disk_names_the_output_and_what_to_do(tmp_path, monkeypatch, capsys):
+    """The user's disk is full and they start a sweep (or compare, precision, scenes, render to a PNG) into
+    it: ``rcq sweep iso --param f=1,2 -D res=16 -o full/s`` (measured on a full 64 KB tmpfs). Before, each
+    said ``rcq: error: [Errno 28] No space left on device`` alone (the write that failed names no file: the
+    close of a JSON or PNG). Now ``rcq: error: no space left on the device of 'full/s'; free some space and
+    run the same command again`` (the file where the error names one, else -o). Here the sweep's first
+    write (its manifest) fails as on the full disk: the close of the file raises ENOSPC."""
+    import errno
+    import json
+
+    from rcq.cli import main
+
+    def full(*args, **kw):
+        raise OSError(errno.ENOSPC, "No space left on device")  # no file name, as a close's error has none
+
+    monkeypatch.setattr(json, "dump", full)
+    out = tmp_path / "full" / "s"
+    assert main(["sweep", "iso", "--param", "f=1,2", "-D", "res=16", "-q", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"rcq: error: no space left on the device of {str(out)!r}; free some space and run the same "
+                   "command again"], err
