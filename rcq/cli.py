@@ -74,12 +74,27 @@ def _friendly(exc: BaseException) -> str:
     for marker in ("OptionError: ", "SceneError: ", "BackendError: ", "RcqError: "):
         if marker in text:
             return text.rsplit(marker, 1)[1].strip().splitlines()[0]
+    link = next((p for p in _folders_above(str(exc.filename)) if os.path.islink(p) and not os.path.exists(p)),
+                None) if isinstance(exc, (FileExistsError, NotADirectoryError, FileNotFoundError)) and exc.filename \
+        else None
+    if link is not None:  # review47: -o through a dangling link said "a file of that name is in the way"
+        return (f"cannot reach {exc.filename!r}: {link!r} is a symbolic link to {os.readlink(link)!r}, which does "
+                "not exist; make that folder, or give another path")
     if isinstance(exc, (FileExistsError, NotADirectoryError)) and exc.filename:  # making an output's folder
         return (f"cannot make the output folder {exc.filename!r}: a file of that name (or of a folder above it) "
                 "is in the way; give -o another path")
     if isinstance(exc, OSError) and exc.filename:
         return f"{exc.strerror or exc}: {exc.filename!r}"
     return _one_line(text) or type(exc).__name__
+
+
+def _folders_above(path: str) -> list[str]:
+    """``path`` and each folder above it, as given (``a/b/c``: ``a/b/c``, ``a/b``, ``a``)."""
+    out = []
+    while path and path not in out and path != os.path.dirname(path):
+        out.append(path)
+        path = os.path.dirname(path)
+    return out
 
 
 def _no_space(exc: BaseException, output) -> str | None:

@@ -149,3 +149,23 @@ def test_a_full_disk_names_the_output_and_what_to_do(tmp_path, monkeypatch, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"rcq: error: no space left on the device of {str(out)!r}; free some space and run the same "
                    "command again"], err
+
+
+@pytest.mark.parametrize("below", ["", "sub"])
+def test_an_output_through_a_dangling_symlink_says_so(tmp_path, capsys, below):
+    """The user's output folder is a symbolic link to a folder on a disk that is not mounted (or was
+    removed): ``ln -s /mnt/results out; rcq sweep iso --param f=1,2 -D res=8 -o out`` (or ``-o out/sub``).
+    Before: "cannot make the output folder 'out': a file of that name (or of a folder above it) is in the
+    way; give -o another path" (for out/sub: "No such file or directory: 'out/sub'"), though no file was in
+    the way. Now: "cannot reach 'out': 'out' is a symbolic link to '.../missing', which does not exist;
+    make that folder, or give another path" (exit 2)."""
+    from rcq.cli import main
+
+    link = tmp_path / "out"
+    link.symlink_to(tmp_path / "missing")
+    out = os.path.join(str(link), below) if below else str(link)
+    assert main(["sweep", "iso", "--param", "f=1,2", "-D", "res=8", "-q", "-o", out]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"rcq: error: cannot reach {out!r}: {str(link)!r} is a symbolic link to "
+                   f"{str(tmp_path / 'missing')!r}, which does not exist; make that folder, or give another path")
+    assert not (tmp_path / "missing").exists()
