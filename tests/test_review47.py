@@ -169,3 +169,27 @@ def test_an_output_through_a_dangling_symlink_says_so(tmp_path, capsys, below):
     assert err == (f"rcq: error: cannot reach {out!r}: {str(link)!r} is a symbolic link to "
                    f"{str(tmp_path / 'missing')!r}, which does not exist; make that folder, or give another path")
     assert not (tmp_path / "missing").exists()
+
+
+def test_a_second_sweep_into_a_folder_in_use_is_refused_before_its_check(tmp_path, capsys, monkeypatch):
+    """The user starts a sweep, then by mistake the same one again in another terminal, into the same
+    folder. Before: the second checked every combination first (the scene loaded once per combination: 7-8 s
+    here for 4, minutes for a large sweep) and only then said "another rcq sweep is writing into 'two'".
+    Now the folder's lock is taken before the check where the folder exists: the refusal comes at once,
+    nothing checked or written. Here the first sweep's lock is held by this process."""
+    from rcq.analysis import sweep
+    from rcq.cli import main
+    from rcq.io import images
+
+    out = tmp_path / "two"
+    out.mkdir()
+    first = images.FolderLock("sweep")
+    first.take(str(out))
+    checked = []
+    monkeypatch.setattr(sweep, "validate", lambda *a, **k: checked.append(a) or {})
+    try:
+        assert main(["sweep", "iso", "--param", "f=1,2", "-D", "res=8", "-q", "-o", str(out)]) == 2
+    finally:
+        first.release()
+    assert "another rcq sweep is writing into" in capsys.readouterr().err
+    assert checked == [] and list(out.iterdir()) == []

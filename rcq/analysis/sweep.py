@@ -578,6 +578,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     sha = file_digest(scene_path)  # the scene as it was at the start (before it is checked)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     serial = workers is None and not scheduler
+    if _lock is not None and os.path.isdir(out_dir):  # a run writing there refuses this one now, not after the check
+        _lock.take(out_dir)  # (review47: a second sweep into the folder was refused after its 8 s check, or minutes)
     try:  # in this process, the scenes checked are the ones rendered
         masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial)
         data = _data_digests(scene_path, params, defines, reference, progress)  # checked later (review31)
