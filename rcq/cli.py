@@ -721,19 +721,21 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--param", action="append", metavar="NAME=V1,V2,...",
                    help="(at least one) a raycast option or a scene <default> and its values; the first --param "
                         "is the one whose consecutive values are differenced")
-    w.add_argument("-o", "--output", required=True, help="output folder")
+    w.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     w.add_argument("--reference", action="append", metavar="NAME=VALUE",
                    help="settings of a reference render (e.g. samples_per_voxel=64): every render's error against it")
     w.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="fixed scene defaults")
     w.add_argument("--spp", type=_positive, default=None, help="samples per pixel (default: the scene's)")
     w.add_argument("--fresh", action="store_true",
-                   help="replace what DIR holds (by default images whose key matches are kept, others redone)")
+                   help="render everything again: remove the sweep files DIR holds (images, records, tables, "
+                        "earlier/; other files stay), and take over a folder of another scene's sweep (by default "
+                        "images whose key matches are kept, others redone)")
     _common(w)
     _cluster(w)
     w.set_defaults(func=cmd_sweep)
 
     st = sub.add_parser("study", help="the report's experiments as one illustrated report (index.html)")
-    st.add_argument("-o", "--output", required=True, help="output folder")
+    st.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     st.add_argument("--quick", action="store_true", help="small images and fewer settings (under 3 minutes)")
     st.add_argument("--fresh", action="store_true",
                     help="redo every section (by default sections finished before with the same key, "

@@ -193,3 +193,18 @@ def test_a_second_sweep_into_a_folder_in_use_is_refused_before_its_check(tmp_pat
         first.release()
     assert "another rcq sweep is writing into" in capsys.readouterr().err
     assert checked == [] and list(out.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", ["sweep", "study"])
+def test_help_names_the_folder_it_speaks_of(command, capsys):
+    """``rcq sweep --help`` and ``rcq study --help``: their --fresh said "replace what DIR holds" and "in
+    DIR/.sections", but -o was shown as ``-o OUTPUT, --output OUTPUT``: no DIR anywhere (and the sweep's
+    --fresh removes the sweep's own files only, not what the folder holds). Now -o is ``-o DIR``, and the
+    sweep's --fresh says what it removes and that other files stay."""
+    from rcq.cli import main
+
+    assert main([command, "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "-o DIR, --output DIR" in text and "OUTPUT" not in text
+    if command == "sweep":
+        assert "other files stay" in text
