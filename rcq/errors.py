@@ -41,8 +41,12 @@ def interruption(exc: BaseException) -> KeyboardInterrupt | None:
 
 
 def _run_as_the_command() -> bool:
-    """Whether this process is the ``rcq`` command (the console script, or ``python -m rcq``)."""
+    """Whether this process is the ``rcq`` command (the console script, or ``python -m rcq``); not a process
+    that multiprocessing's spawn started from it (a Dask worker of ``--workers``), which runs the script as
+    ``__mp_main__`` and never calls its main()."""
     main = sys.modules.get("__main__")
+    if getattr(main, "__name__", None) == "__mp_main__":
+        return False
     if os.path.basename(getattr(main, "__file__", None) or "") == "rcq":
         return True
     argv = list(getattr(sys, "orig_argv", []))

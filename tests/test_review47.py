@@ -208,3 +208,39 @@ def test_help_names_the_folder_it_speaks_of(command, capsys):
     assert "-o DIR, --output DIR" in text and "OUTPUT" not in text
     if command == "sweep":
         assert "other files stay" in text
+
+
+_SPAWNED = """
+import multiprocessing as mp
+
+
+def child(q):
+    import signal
+
+    import rcq.errors
+
+    q.put((rcq.errors.sigint_held.kept is not None, signal.getsignal(signal.SIGINT) is signal.default_int_handler))
+
+
+if __name__ == "__main__":
+    import rcq  # noqa: F401  (the command's own import)
+
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(target=child, args=(q,))
+    p.start()
+    print(q.get())
+    p.join()
+"""
+
+
+def test_a_process_spawned_by_the_command_keeps_its_own_ctrl_c(tmp_path):
+    """A process that multiprocessing's spawn starts from the ``rcq`` command (as Dask's local workers of
+    ``--workers`` are) runs the command's script again as ``__mp_main__``, importing rcq, and never calls
+    main(). The Ctrl-C hold of the command's start (test above) took it for the command and kept SIGINT held
+    in it for good; now it is not the command: its ``import rcq`` puts Python's handler back."""
+    script = tmp_path / "rcq"  # a main script named as the console script is
+    script.write_text(_SPAWNED, encoding="utf-8")
+    p = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "(False, True)", p.stdout
