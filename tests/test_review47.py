@@ -244,3 +244,20 @@ def test_a_process_spawned_by_the_command_keeps_its_own_ctrl_c(tmp_path):
     p = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "(False, True)", p.stdout
+
+
+def test_a_study_into_a_folder_holding_the_users_index_html_is_refused(tmp_path, capsys):
+    """The user publishes the report into their web folder: ``rcq study -o site --quick``, where
+    site/index.html is their own page. Before: the study ran and wrote its page over site/index.html
+    without a word (only a sweep.json or results.json there was refused). Now it is refused at once, exit 2,
+    'holds an index.html that is not a study's', the page byte for byte and nothing written; a study's own
+    folder (with its .sections/) is resumed as before."""
+    from rcq.cli import main
+
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "index.html").write_text("<p>my page</p>", encoding="utf-8")
+    assert main(["study", "-o", str(site), "--quick", "-q"]) == 2
+    assert "holds an index.html that is not a study's" in capsys.readouterr().err
+    assert sorted(p.name for p in site.iterdir()) == ["index.html"]
+    assert (site / "index.html").read_text(encoding="utf-8") == "<p>my page</p>"

@@ -510,13 +510,17 @@ def _write_files(out_dir: str, files: dict) -> None:
 
 def _claim_folder(out_dir: str, ckpt_dir: str) -> None:
     """Refuse a folder that holds another tool's results: a sweep (its ``sweep.json``), or a
-    ``results.json`` without a study's checkpoints (the study would overwrite it)."""
+    ``results.json`` or ``index.html`` without a study's checkpoints (the study would overwrite it: review47,
+    ``rcq study -o site`` wrote its page over the user's own site/index.html without a word)."""
     if not os.path.isdir(out_dir) or os.path.isdir(ckpt_dir):
         return
     held = [n for n in ("sweep.json", "results.json") if os.path.isfile(os.path.join(out_dir, n))]
     if held:
         raise OptionError(f"study: {out_dir!r} holds {' and '.join(held)} of another run (a sweep's?), not a "
                           "study's (no .sections/): the study would overwrite them; choose another folder")
+    if os.path.isfile(os.path.join(out_dir, "index.html")):
+        raise OptionError(f"study: {out_dir!r} holds an index.html that is not a study's (no .sections/): the "
+                          "study would write its page over it; choose another folder")
 
 
 def section_files(out_dir: str, section: dict) -> dict:
