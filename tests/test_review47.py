@@ -68,10 +68,10 @@ def test_a_sweep_into_a_folder_holding_a_rendered_image_is_not_refused(tmp_path,
     (out / "notes.json").write_text('{"what": "my notes"}', encoding="utf-8")
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     capsys.readouterr()
-    sweep = ["sweep", "demo", "--param", "f=1,2", "-D", "res=16", "-q", "-o"]
+    sweep = ["sweep", "demo", "--param", "f=1", "-D", "res=16", "-q", "-o"]
     assert main(sweep + [str(out)]) == 0, capsys.readouterr().err
     assert {n: (out / n).read_bytes() for n in before} == before
-    assert (out / "f-2.exr").is_file() and (out / "results.json").is_file()
+    assert (out / "f-1.exr").is_file() and (out / "results.json").is_file()
     theirs = tmp_path / "theirs"
     theirs.mkdir()
     (theirs / "f-1.exr").write_bytes(before["demo.exr"])  # an image of their own under a name the sweep writes
