@@ -74,12 +74,43 @@ def _friendly(exc: BaseException) -> str:
     for marker in ("OptionError: ", "SceneError: ", "BackendError: ", "RcqError: "):
         if marker in text:
             return text.rsplit(marker, 1)[1].strip().splitlines()[0]
+    link = next((p for p in _folders_above(str(exc.filename)) if os.path.islink(p) and not os.path.exists(p)),
+                None) if isinstance(exc, (FileExistsError, NotADirectoryError, FileNotFoundError)) and exc.filename \
+        else None
+    if link is not None:  # review47: -o through a dangling link said "a file of that name is in the way"
+        return (f"cannot reach {exc.filename!r}: {link!r} is a symbolic link to {os.readlink(link)!r}, which does "
+                "not exist; make that folder, or give another path")
     if isinstance(exc, (FileExistsError, NotADirectoryError)) and exc.filename:  # making an output's folder
         return (f"cannot make the output folder {exc.filename!r}: a file of that name (or of a folder above it) "
                 "is in the way; give -o another path")
     if isinstance(exc, OSError) and exc.filename:
         return f"{exc.strerror or exc}: {exc.filename!r}"
     return _one_line(text) or type(exc).__name__
+
+
+def _folders_above(path: str) -> list[str]:
+    """``path`` and each folder above it, as given (``a/b/c``: ``a/b/c``, ``a/b``, ``a``)."""
+    out = []
+    while path and path not in out and path != os.path.dirname(path):
+        out.append(path)
+        path = os.path.dirname(path)
+    return out
+
+
+def _no_space(exc: BaseException, output) -> str | None:
+    """A full disk (or quota) that no command's own words say: where, and what to do (review47: 'rcq sweep',
+    'compare', 'precision', 'render' into a full disk said '[Errno 28] No space left on device' alone, naming
+    no file or folder)."""
+    from rcq.errors import RcqError, no_space
+
+    if isinstance(exc, RcqError) or not no_space(exc):
+        return None
+    what = next((e for e in (exc, exc.__cause__, exc.__context__) if isinstance(e, OSError)), exc)
+    name = getattr(what, "filename", None) or output
+    where = f" of {name!r}" if name else ""
+    why = str(getattr(what, "strerror", None) or what)
+    why = "" if why == "No space left on device" else f" ({why})"
+    return f"no space left on the device{where}{why}; free some space and run the same command again"
 
 
 def _interruption(exc: BaseException):
@@ -690,19 +721,21 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--param", action="append", metavar="NAME=V1,V2,...",
                    help="(at least one) a raycast option or a scene <default> and its values; the first --param "
                         "is the one whose consecutive values are differenced")
-    w.add_argument("-o", "--output", required=True, help="output folder")
+    w.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     w.add_argument("--reference", action="append", metavar="NAME=VALUE",
                    help="settings of a reference render (e.g. samples_per_voxel=64): every render's error against it")
     w.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="fixed scene defaults")
     w.add_argument("--spp", type=_positive, default=None, help="samples per pixel (default: the scene's)")
     w.add_argument("--fresh", action="store_true",
-                   help="replace what DIR holds (by default images whose key matches are kept, others redone)")
+                   help="render everything again: remove the sweep files DIR holds (images, records, tables, "
+                        "earlier/; other files stay), and take over a folder of another scene's sweep (by default "
+                        "images whose key matches are kept, others redone)")
     _common(w)
     _cluster(w)
     w.set_defaults(func=cmd_sweep)
 
     st = sub.add_parser("study", help="the report's experiments as one illustrated report (index.html)")
-    st.add_argument("-o", "--output", required=True, help="output folder")
+    st.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     st.add_argument("--quick", action="store_true", help="small images and fewer settings (under 3 minutes)")
     st.add_argument("--fresh", action="store_true",
                     help="redo every section (by default sections finished before with the same key, "
@@ -844,7 +877,12 @@ def main(argv=None) -> int:
 
 
 def _main(argv) -> int:
+    args = None
     try:
+        from rcq.errors import STARTING, sigint_held
+
+        if sigint_held.release():  # a Ctrl-C while the command started (importing rcq.cli)
+            return _interrupted(KeyboardInterrupt(STARTING), argv)
         try:
             parser = build_parser()
             parser.argv = list(sys.argv[1:] if argv is None else argv)
@@ -872,7 +910,7 @@ def _main(argv) -> int:
     except Exception as exc:  # one clear line instead of a traceback
         if _interruption(exc) is not None:  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
             return _interrupted(_interruption(exc), argv)
-        print(f"rcq: error: {_friendly(exc)}", file=sys.stderr)
+        print(f"rcq: error: {_no_space(exc, getattr(args, 'output', None)) or _friendly(exc)}", file=sys.stderr)
         if os.environ.get("RCQ_DEBUG"):
             raise
         return 2
