@@ -110,6 +110,11 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         grids = self._grids
         if self._box:
             tau = optical_depth_exact(grids[0], o, d)
+            if medium is None or medium.ptr != grids[0].medium.ptr:
+                # volpath's rays from a sensor outside every medium leave the cube without entering it
+                M = grids[0].to_local
+                a = o @ M[:3, :3].T + M[:3, 3]
+                tau = np.where(np.all((a > 0.0) & (a < 1.0), axis=1), 0.0, tau)
         elif len(grids) == 1 and len(grids[0].shapes) == 1:  # the shape's inside, clipped to the medium's box
             g = grids[0]
             inside0 = medium is not None and medium.ptr == g.medium.ptr

@@ -45,7 +45,15 @@ from rcq.march.adjoint_tf import (
     voxel_segments,
     voxel_shading,
 )
-from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box, transition_table
+from rcq.march.extent import (
+    camera_outside_medium_message,
+    media_pieces,
+    medium_intervals,
+    point_inside_shape,
+    sensor_position,
+    shape_is_grid_box,
+    transition_table,
+)
 from rcq.march.lights import MANY_VIEWS, scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
 from rcq.march.scatter import MediaExit, Scattering, ShapeExit, env_draw, make_source, ray_seed, with_environment
@@ -452,6 +460,8 @@ class VolumeRenderer:
         #: ``order="pre"`` shades for the scene's first sensor's direction, as the image does
         #: (:meth:`_lights_and_view`)
         self.sensor = None
+        #: (scene, sensor, its medium, grid key) whose camera :meth:`_warn_camera_outside` checked
+        self._camera_checked: set = set()
 
     def _sensor(self, scene):
         """The sensor being rendered (:attr:`sensor`), else the scene's first (None without sensors)."""
@@ -983,12 +993,11 @@ class VolumeRenderer:
         if self.options.jitter and sampler is not None:
             jitter = 1.0 - sampler.next_1d(active)  # in (0, 1]
         intervals = None
-        sensor_medium = None
-        if not self._box_path:
-            sensor_medium = camera_medium
-            if sensor_medium is _SENSORS:  # volpath starts in the rendered sensor's medium
-                sensor = self._sensor(scene)
-                sensor_medium = sensor.get_medium() if sensor is not None else None
+        sensor_medium = camera_medium
+        if sensor_medium is _SENSORS:  # volpath starts in the rendered sensor's medium
+            sensor = self._sensor(scene)
+            sensor_medium = sensor.get_medium() if sensor is not None else None
+        self._warn_camera_outside(scene, sensor_medium)
         if len(plans) > 1 or len(plan.grid.shapes) > 1:
             # several volumes, or one medium in several shapes: pieces by volpath's rule (rcq.march.extent)
             media = [p.grid.medium for p in plans]
@@ -1003,9 +1012,33 @@ class VolumeRenderer:
             g = plan.grid
             inside0 = sensor_medium is not None and sensor_medium.ptr == g.medium.ptr
             intervals = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
+        # the box test: a camera inside the box whose sensor does not name the medium starts outside it, as
+        # volpath's rays do (they leave the cube into its exterior); it sees none of the medium
+        outside = self._box_path and not (sensor_medium is not None and sensor_medium.ptr == plan.grid.medium.ptr)
         C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
-                            intervals=intervals, replay=replay, keep=keep)
+                            intervals=intervals, replay=replay, keep=keep, outside=outside)
         return C, T, L_env, steps
+
+    def _warn_camera_outside(self, scene, sensor_medium) -> None:
+        """Once per scene and sensor: a camera inside a volume's shape whose sensor names another medium (or
+        none) sees none of that volume from inside (volpath's rule, which raycast follows): said, with the
+        fix (the sensor's ``medium``)."""
+        sensor = self._sensor(scene)
+        key = (id(scene), id(sensor), None if sensor_medium is None else sensor_medium.ptr, self._grid_key)
+        if sensor is None or key in self._camera_checked:
+            return
+        self._camera_checked.add(key)
+        p = sensor_position(sensor)
+        if p is None:
+            return
+        for g in self._grids:
+            if sensor_medium is not None and sensor_medium.ptr == g.medium.ptr:
+                continue
+            for sh in g.shapes:
+                box = g.to_local if (self._box_path and len(self._grids) == 1) else None
+                if point_inside_shape(scene, sh, p, box):
+                    warnings.warn("raycast: " + camera_outside_medium_message(sensor, g.medium, sh), stacklevel=5)
+                    return
 
     def backward(self, scene, ray, sampler, dL, d_opacity=None, plan=None, drop_rest: bool = False) -> None:
         r"""Reverse mode for camera rays: accumulate into the parameters' gradients the derivative of

@@ -219,3 +219,49 @@ def media_pieces(scene, media, o, d, maxt, active, start=-1, k_max: int | None =
             hi = dr.select(w == v, dr.minimum(b, box_out), hi)
         out.append((lo, hi, w))
     return out
+
+
+def sensor_position(sensor):
+    """The world point a sensor's rays start from (a perspective camera's pinhole, an orthographic one's
+    centre, a radiancemeter's origin), or None for sensors without one (an irradiancemeter, a batch)."""
+    if sensor is None or sensor.class_name() in ("IrradianceMeter", "BatchSensor"):
+        return None
+    try:
+        p = sensor.world_transform().translation()
+        return np.array([float(p.x[0]), float(p.y[0]), float(p.z[0])], dtype=np.float64)
+    except Exception:  # noqa: BLE001 - a sensor plugin without a world transform: nothing to say
+        return None
+
+
+def point_inside_shape(scene, shape, p, box_to_local: np.ndarray | None = None) -> bool:
+    """Whether the world point ``p`` lies inside the closed ``shape``: by the box when ``box_to_local`` (the
+    grid's box, which the shape is) is given, else by the first crossing of this shape along a ray from
+    ``p`` (leaving it there: inside), the ray walked through the scene's other surfaces."""
+    if box_to_local is not None:
+        a = box_to_local[:3, :3] @ p + box_to_local[:3, 3]
+        return bool(np.all((a > 0.0) & (a < 1.0)))
+    lo, hi = np.array(shape.bbox().min, np.float64), np.array(shape.bbox().max, np.float64)
+    if np.any(p <= lo) or np.any(p >= hi):
+        return False
+    ptr = mi.ShapePtr(shape)
+    ray = mi.Ray3f(mi.Point3f(*(float(c) for c in p)), dr.normalize(mi.Vector3f(0.5773, 0.5774, 0.5775)))
+    for _ in range(256):
+        si = scene.ray_intersect(ray)
+        if not bool(si.is_valid()[0]):
+            return False
+        if bool((si.shape == ptr)[0]):
+            return bool((dr.dot(si.n, ray.d) > 0.0)[0])
+        ray = si.spawn_ray(ray.d)
+    return False
+
+
+def camera_outside_medium_message(sensor, medium, shape) -> str:
+    """The warning for a sensor inside a medium's shape that does not name that medium as its own."""
+    sid = sensor.id() or "the sensor"
+    mid = medium.id() if medium is not None else ""
+    ref = (f'<ref id="{mid}" name="medium"/> to the sensor (Python: "medium": {{"type": "ref", "id": "{mid}"}})'
+           if mid else 'the medium an id and <ref id="..." name="medium"/> to the sensor')
+    return (f"sensor {sid!r} is inside shape {shape.id() or '(no id)'!r}, whose interior medium "
+            f"{mid or '(no id)'!r} it does not name as its medium: its rays start outside every medium, as "
+            f"volpath's do, and see none of this medium from inside it (they leave the shape into its "
+            f"exterior); if the camera is in the medium, add {ref}")

@@ -111,7 +111,7 @@ def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool
 
 
 def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, intervals=None, replay=None,
-          keep=None):
+          keep=None, outside=False):
     """Composite along rays ``o + t d``; returns ``(C or None, T or None, steps)``.
 
     Front to back, ``C`` is the composited emission (None in physical mode
@@ -122,6 +122,9 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     ``intervals``: the pieces ``[(t_in, t_out), ...]`` of each ray where the
     medium is, in ray order (:func:`rcq.march.extent.medium_intervals`), each
     marched in turn with one compositing state; None: the grid's box.
+    ``outside`` (with the grid's box): the rays start outside every medium, as volpath's do from a sensor
+    without a ``medium``, so a ray whose origin is inside the box leaves it without entering the medium
+    and sees none of it.
 
     ``jitter`` (``mi.Float`` in (0, 1], per ray) shortens the first segment
     to ``jitter * dt``, shifting every later sample by the same amount: the
@@ -140,6 +143,8 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     if intervals is None:
         intervals = [(dr.maximum(t_near, 0.0), dr.minimum(t_far, maxt))]
         active &= hit
+        if outside:  # a camera inside the box that is not in its medium (volpath: it exits into the exterior)
+            active &= t_near >= 0.0
     comp = plan.compositor
     acc = comp.init(dr.width(a[0]), background)
     if replay is not None:

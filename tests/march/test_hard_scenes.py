@@ -40,8 +40,15 @@ def _persp(origin, target, up=(0, 1, 0), res=16, fov=60):
 
 
 def test_camera_inside_the_volume(rng):
-    rc, ex = _pair(grid_scene(_smooth((8, 8, 8), rng), env=BG, sensor=_persp((0.1, 0.2, -0.3), (0, 0, 1))))
+    # the sensor names the medium (volpath's rule: a sensor without one starts outside every medium and sees
+    # none of the cube from inside it; tests/test_review44.py)
+    d = grid_scene(_smooth((8, 8, 8), rng), env=BG, sensor=_persp((0.1, 0.2, -0.3), (0, 0, 1)))
+    d = {"med": d["cube"].pop("interior"), **d}
+    d["cube"]["interior"] = {"type": "ref", "id": "med"}
+    d["sensor"]["medium"] = {"type": "ref", "id": "med"}
+    rc, ex = _pair(d)
     assert np.abs(rc - ex).max() < 1e-4
+    assert rc.min() < 0.9 * min(BG)  # the medium is seen
 
 
 @pytest.mark.parametrize("origin", [(3, 3, 3), (3, 0, 1e-7), (3, 1.0, 0.0)])
