@@ -70,3 +70,79 @@ def test_a_camera_inside_a_cube_without_the_sensors_medium_sees_none_of_it_as_vo
         sph = _render(_scene({"type": "raycast"}, inside, False, shape="sphere"))
     assert np.allclose(sph, 1.0)
 
+
+_XML = """<scene version="3.0.0">
+  <integrator type="raycast"/>
+  <medium type="heterogeneous" id="fog">
+    <volume name="sigma_t" type="gridvolume"><string name="filename" value="g.vol"/>
+      <boolean name="use_grid_bbox" value="true"/></volume>
+    <float name="scale" value="3"/><rgb name="albedo" value="0"/>
+  </medium>
+  <shape type="cube" id="box"><bsdf type="null"/><ref id="fog" name="interior"/></shape>
+  <emitter type="constant"><rgb name="radiance" value="1"/></emitter>
+  <sensor type="perspective" id="cam">{medium}
+    <float name="fov" value="60"/>
+    <transform name="to_world"><lookat origin="{origin}" target="0,0,-1" up="0,1,0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="16"/></film>
+  </sensor>
+</scene>
+"""
+
+
+def _xml(tmp_path, origin, sensor_medium) -> str:
+    import struct
+
+    a = _blob()[..., 0]
+    with open(tmp_path / "g.vol", "wb") as f:
+        f.write(b"VOL" + bytes([3]) + struct.pack("<iiiii", 1, *a.shape, 1) + struct.pack("<6f", -1, -1, -1, 1, 1, 1))
+        f.write(a.astype("<f4").tobytes())
+    path = tmp_path / f"s{int(sensor_medium)}.xml"
+    path.write_text(_XML.format(origin=origin, medium='<ref id="fog" name="medium"/>' if sensor_medium else ""))
+    return str(path)
+
+
+def test_compare_on_a_camera_inside_the_cube_without_the_sensors_medium_says_the_fix(tmp_path):
+    """``rcq compare fog.xml`` of the scene above (the camera inside the cube, no ``medium`` on the sensor).
+    Before: compare ran, its medium mask took every pixel as the medium's, and the agreement tested raycast's
+    fog (mean 0.114) against volpath's empty view (1.0): FAIL, raycast blamed. After raycast's fix the two
+    agree on an image without medium, which would PASS on nothing. Now compare walks its medium mask by
+    volpath's rule from the sensor's medium, finds no pixel in the medium and refuses (exit 2), naming the
+    sensor, the shape, the medium and the line to add."""
+    from rcq.analysis.compare import run_compare
+    from rcq.errors import OptionError
+
+    with pytest.raises(OptionError) as e:
+        run_compare(_xml(tmp_path, "0,0,0.2", False), str(tmp_path / "out"), res=16, quick=True,
+                    progress=lambda s: None)
+    said = str(e.value)
+    assert "the camera sees no medium" in said and "sensor 'cam' is inside shape 'box'" in said
+    assert '<ref id="fog" name="medium"/>' in said
+
+
+def test_compare_leaves_out_volpaths_zero_for_rays_that_escape_the_sensors_medium(tmp_path):
+    """The sensor names the cube's medium but the camera is outside the cube (z = 3). volpath starts the rays
+    in the medium; those that miss the cube leave it without a surface and volpath 3.9.1 renders them 0 (its
+    spectral-extinction tracking divides a transmittance of 0 by a pdf of 0; measured image mean 0.539 against
+    raycast's 0.789, and 0.789 in volpath itself with ``has_spectral_extinction=false``). Before: ``rcq
+    compare`` reported FAIL with nothing said (176 of 576 pixels at 24x24 near 0 in volpath). Now
+    :func:`volpath_escapes` finds those pixels (the ones volpath renders 0 here, none with
+    ``has_spectral_extinction=false``), compare leaves them out of the test with a NOTE, and warns that
+    volpath is biased with a sensor's medium the camera is not in."""
+    from rcq.analysis.compare import escapes_line, sensor_medium_outside, volpath_escapes
+
+    scene = _scene({"type": "raycast"}, (0.0, 0.0, 3.0), True)
+    pixels, media = volpath_escapes(scene)
+    vp = _render(_scene({"type": "volpath", "max_depth": 1}, (0.0, 0.0, 3.0), True), spp=16)[..., 0]
+    rc = _render(scene)[..., 0]
+    assert 0 < pixels.sum() < pixels.size and media == ["med"]
+    assert vp[pixels].mean() < rc[pixels].mean() - 0.5  # volpath dark there (0.08 against 1.0 measured)
+    assert abs(vp[~pixels].mean() - rc[~pixels].mean()) < 0.03  # and not elsewhere
+    assert sensor_medium_outside(scene) == "med"
+    assert "has_spectral_extinction" in escapes_line(int(pixels.sum()), pixels.size, media)
+    fixed = _scene({"type": "raycast"}, (0.0, 0.0, 3.0), True, hse=False)
+    assert not volpath_escapes(fixed)[0].any()
+    # without the sensor's medium, or with the camera inside the cube that it names: nothing said
+    assert not volpath_escapes(_scene({"type": "raycast"}, (0.0, 0.0, 3.0), False))[0].any()
+    assert sensor_medium_outside(_scene({"type": "raycast"}, (0.0, 0.0, 3.0), False)) is None
+    assert sensor_medium_outside(_scene({"type": "raycast"}, (0.0, 0.0, 0.2), True)) is None
+    assert not volpath_escapes(_scene({"type": "raycast"}, (0.0, 0.0, 0.2), True))[0].any()

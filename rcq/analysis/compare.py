@@ -51,6 +51,7 @@ import math
 import time
 import warnings
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 
@@ -162,6 +163,32 @@ def medium_pixels(scene, sub: int | None = None, max_hits: int = 16) -> np.ndarr
     through the scene's medium-transition shapes and stop at any other surface. Elsewhere every method
     shows the same background, so errors there are 0: a frame whose medium is small dilutes the frame's
     RMSE by the square root of the medium's share."""
+    from rcq.march.extent import next_medium, transition_table
+
+    ray, W, H, sub = _camera_rays(scene, sub)
+    # the ray's medium by volpath's rule from the sensor's (a camera inside a shape whose medium its sensor
+    # does not name leaves the shape into its exterior: that medium is not seen, as in volpath and raycast)
+    sensor_medium = scene.sensors()[0].get_medium()
+    media = [sensor_medium] if sensor_medium is not None else []
+    for sh in scene.shapes():
+        for m in (sh.interior_medium(), sh.exterior_medium()) if sh.is_medium_transition() else ():
+            if m is not None and m.ptr not in [x.ptr for x in media]:
+                media.append(m)
+    table = transition_table(scene, media)
+    current = mi.Int32(0 if sensor_medium is not None else -1)
+    live, hit = mi.Bool(True), current >= 0
+    for _ in range(max_hits):
+        si = scene.ray_intersect(ray, live)
+        live = live & si.is_valid() & si.shape.is_medium_transition()
+        current = dr.select(live, next_medium(table, si, ray.d, current), current)
+        hit |= live & (current >= 0)
+        ray = si.spawn_ray(ray.d)
+    # a sensor whose ray does not depend on the position (a radiancemeter: one fixed ray) gives width 1
+    return np.broadcast_to(np.array(hit, bool), (H * sub * W * sub,)).reshape(H, sub, W, sub).any(axis=(1, 3))
+
+
+def _camera_rays(scene, sub: int | None = None):
+    """Camera rays of the first sensor, ``sub`` x ``sub`` a pixel, with the film's (W, H) and ``sub``."""
     s = scene.sensors()[0]
     W, H = (int(v) for v in s.film().crop_size())
     if sub is None:  # 4 x 4 rays a pixel, fewer for large films: at most about 2^22 rays in all
@@ -170,14 +197,103 @@ def medium_pixels(scene, sub: int | None = None, max_hits: int = 16) -> np.ndarr
     pos = mi.Point2f(((x.ravel() + 0.5) / (W * sub)).astype(np.float32),
                      ((y.ravel() + 0.5) / (H * sub)).astype(np.float32))
     ray, _ = s.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
-    live, hit = mi.Bool(True), mi.Bool(False)
+    return ray, W, H, sub
+
+
+def camera_outside_medium(scene, grids) -> str | None:
+    """:func:`rcq.march.extent.camera_outside_medium_message` where the first sensor is inside a volume's
+    shape whose medium it does not name (it then sees none of it, in volpath and in raycast), else None."""
+    from rcq.march.extent import camera_outside_medium_message, point_inside_shape, sensor_position
+
+    sensor = scene.sensors()[0]
+    p, own = sensor_position(sensor), sensor.get_medium()
+    if p is None:
+        return None
+    for g in grids:
+        if own is not None and own.ptr == g.medium.ptr:
+            continue
+        for sh in g.shapes:
+            if point_inside_shape(scene, sh, p):
+                return camera_outside_medium_message(sensor, g.medium, sh)
+    return None
+
+
+def volpath_escapes(scene, sub: int | None = None, max_hits: int = 16):
+    """``(pixels (H, W), media)``: the pixels some of whose camera rays reach no surface while in a medium
+    (the sensor's ``medium`` with the camera outside that medium's shape, the rays that miss the shape; a
+    shape whose ``exterior`` is the medium), walked by volpath's rule from the sensor's medium, and the ids
+    of those media. volpath renders them 0 (Mitsuba 3.9.1, ``src/integrators/volpath.cpp``): in a
+    heterogeneous medium with ``has_spectral_extinction`` (its default, true) the escaping ray's
+    transmittance over its pdf is 0/0, taken as 0 (with ``has_spectral_extinction=false`` it sees the
+    environment, as raycast does); a homogeneous medium is unbounded, and absorbs the whole ray. raycast
+    ends a medium at its box, so the two differ there because of volpath, not raycast."""
+    from rcq.march.extent import next_medium, transition_table
+
+    sensor = scene.sensors()[0]
+    shapes = [sh for sh in scene.shapes() if sh.is_medium_transition()]
+    media, ptrs = [], []
+    for m in [sensor.get_medium()] + [x for sh in shapes for x in (sh.interior_medium(), sh.exterior_medium())]:
+        if m is not None and m.ptr not in ptrs:
+            media.append(m)
+            ptrs.append(m.ptr)
+    ray, W, H, sub = _camera_rays(scene, sub)
+    if not media or sensor.get_medium() is None and not any(sh.exterior_medium() for sh in shapes):
+        return np.zeros((H, W), bool), []
+    table = transition_table(scene, media)
+    start = ptrs.index(sensor.get_medium().ptr) if sensor.get_medium() is not None else -1
+    current = mi.Int32(start)
+    live, escaped = mi.Bool(True), mi.Bool(False)
     for _ in range(max_hits):
         si = scene.ray_intersect(ray, live)
+        escaped |= live & ~si.is_valid() & (current >= 0)
         live = live & si.is_valid() & si.shape.is_medium_transition()
-        hit |= live
+        current = dr.select(live, next_medium(table, si, ray.d, current), current)
         ray = si.spawn_ray(ray.d)
-    # a sensor whose ray does not depend on the position (a radiancemeter: one fixed ray) gives width 1
-    return np.broadcast_to(np.array(hit, bool), (H * sub * W * sub,)).reshape(H, sub, W, sub).any(axis=(1, 3))
+    # volpath's 0: a heterogeneous medium that tracks spectral extinction, or a homogeneous (unbounded) one
+    zero = [m.is_homogeneous() or m.has_spectral_extinction() for m in media]
+    biased = mi.Bool(False)
+    for i, z in enumerate(zero):
+        if z:
+            biased |= current == i
+    escaped &= biased
+    which = np.unique(np.array(dr.select(escaped, current, -1)))
+    names = [media[i].id() or f"medium {i}" for i in which if i >= 0]
+    hit = np.broadcast_to(np.array(escaped, bool), (H * sub * W * sub,))
+    # two rays of a pixel at least: a single one is a ray through a crack between a mesh's triangles (one of
+    # 16 x 16 x 16 rays from inside a cube), which volpath's own samples do not meet
+    count = hit.reshape(H, sub, W, sub).sum(axis=(1, 3))
+    return count >= min(2, sub * sub), names
+
+
+def sensor_medium_outside(scene) -> str | None:
+    """The id of the first sensor's ``medium`` where that is a heterogeneous medium and the camera is outside
+    every shape that holds it, else None. volpath 3.9.1 is biased there beyond its escaping rays' 0
+    (:func:`volpath_escapes`): measured on a unit cube seen from outside with the cube's medium on the
+    sensor (32x32, 256 spp), the pixels whose rays all cross the cube 0.3 to 1.3 % darker than raycast and
+    than volpath itself with ``has_spectral_extinction=false`` (image mean 0.7890 both, 0.5389 with the
+    default); with it false, the pixels along the cube's edges 0.1 to 0.2 % darker than volpath without the
+    sensor's medium (16x16, 1024 spp), which compare's region test sees (p 0.0014 at 24x24)."""
+    from rcq.march.extent import point_inside_shape, sensor_position
+
+    sensor = scene.sensors()[0]
+    m, p = sensor.get_medium(), sensor_position(sensor)
+    if m is None or p is None or m.is_homogeneous():
+        return None
+    holders = [sh for sh in scene.shapes() if sh.is_medium_transition() and sh.interior_medium() is not None
+               and sh.interior_medium().ptr == m.ptr]
+    if any(point_inside_shape(scene, sh, p) for sh in holders):
+        return None
+    return m.id() or "(no id)"
+
+
+def escapes_line(n: int, of: int, names) -> str:
+    """What compare says of :func:`volpath_escapes`'s pixels."""
+    return (f"NOTE: {n} of {of} pixels left out of the agreement: their camera rays leave the medium "
+            f"{', '.join(map(repr, names))} without reaching a surface (the sensor's medium, rays that miss its "
+            "shape), which volpath 3.9.1 renders 0 (a heterogeneous medium with has_spectral_extinction, "
+            "Mitsuba's default: transmittance/pdf = 0/0; a homogeneous one is unbounded) while raycast shows "
+            "the environment; <boolean name=\"has_spectral_extinction\" value=\"false\"/> on a heterogeneous "
+            "medium makes volpath show it too, or remove the sensor's medium if the camera is outside it")
 
 
 def medium_metrics(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> dict:
@@ -327,9 +443,11 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     mask = medium_pixels(scene)
     if not mask.any():  # a test on the background alone would pass whatever raycast does
         W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
+        inside = camera_outside_medium(scene, grids)
         raise OptionError(f"compare: the camera sees no medium: none of the {W}x{H} film's pixels' rays meet a "
-                          "shape with an interior medium (before any other surface); point the sensor's "
-                          "to_world at the medium, or move its shape into the view")
+                          "shape with an interior medium (before any other surface); "
+                          + (f"the {inside}" if inside else "point the sensor's to_world at the medium, or move "
+                             "its shape into the view"))
     albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
@@ -356,7 +474,22 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     rc = to_rgb(render_batches(scene, probe, batches=4, spp=32, seed0=0, tick=tick))
     # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds
     floor = max(sample_bound(scene, g) for g in grids) / (B_vp * spp_vp)
-    verdict, t_img = agreement(rc, vp, alpha=0.01, floor=floor)
+    escapes, escaped_media = volpath_escapes(scene)
+    if escapes.any():  # volpath's 0 there is its own (volpath_escapes): both sides set to 0, left out of the test
+        progress(escapes_line(int(escapes.sum()), int(escapes.size), escaped_media))
+        result["volpath_escapes"] = {"pixels": int(escapes.sum()), "media": escaped_media}
+        rc_t, vp_t = rc.copy(), vp.copy()
+        rc_t[:, escapes], vp_t[:, escapes] = 0.0, 0.0
+    else:
+        rc_t, vp_t = rc, vp
+    outside = sensor_medium_outside(scene)
+    if outside is not None:
+        result["volpath_sensor_medium_outside"] = outside
+        progress(f"WARNING: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
+                 "3.9.1 darkens such a view beyond any pixels left out (measured: 0.3-1.3 % where the rays cross "
+                 "the shape; with has_spectral_extinction=false 0.1-0.2 % along its edges), so a FAIL here may "
+                 "be volpath's; remove the sensor's medium if the camera is not in it")
+    verdict, t_img = agreement(rc_t, vp_t, alpha=0.01, floor=floor)
     t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
     result["raycast_options"] = raycast_options or {}
@@ -420,6 +553,9 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     for spp in spp_sweep:
         img, sec, comp = _timed(scene, volpath, spp, 0)
         img = to_rgb(img)
+        if escapes.any():  # volpath's own 0 there (volpath_escapes): its error measured elsewhere
+            img = np.array(img, copy=True)
+            img[escapes] = np.asarray(reference(spp, f_ref, False))[escapes]
         bar.update(2)
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp, f_ref, False)),
