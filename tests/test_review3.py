@@ -83,7 +83,7 @@ def _blobs(n=24):
 
 
 def _scene(data, integrator, sensor=None, *, env="constant", sun=False, to_world=None, shape="cube",
-           sensor2=None, grid=None):
+           sensor2=None, grid=None, sensor_medium=False):
     d = grid_scene(data, integrator={"type": "raycast", **integrator}, sensor=sensor or _persp(),
                    env=[0.5, 0.7, 1.0] if env == "constant" else None, to_world=to_world)
     if env == "envmap":
@@ -98,6 +98,11 @@ def _scene(data, integrator, sensor=None, *, env="constant", sun=False, to_world
     d["cube" if shape == "cube" else shape]["interior"]["sigma_t"].update(grid or {})
     if sensor2 is not None:
         d["sensor2"] = sensor2
+    if sensor_medium:  # the camera is in the medium (volpath's rule: the sensor names it; test_review44)
+        key = "cube" if shape == "cube" else shape
+        d = {"med": d[key].pop("interior"), **d}
+        d[key]["interior"] = {"type": "ref", "id": "med"}
+        d["sensor"]["medium"] = {"type": "ref", "id": "med"}
     return d
 
 
@@ -167,7 +172,8 @@ CASES = {
     "rotated and scaled grid": (_blob, {}, {"to_world": mi.ScalarTransform4f().rotate([0.3, 1, 0.2], 35)
                                             .scale([1.2, 0.7, 0.9])}, {}, None),
     "second sensor": (_blob, {}, {"sensor2": _persp((12, 10), origin=(-3, 1, 3))}, {"sensor": 1}, None),
-    "camera inside the medium": (_blob, {}, {"sensor": _persp(origin=(0.1, 0.05, 0.3))}, {}, None),
+    "camera inside the medium": (_blob, {}, {"sensor": _persp(origin=(0.1, 0.05, 0.3)), "sensor_medium": True},
+                                 {}, None),
     "skip_gaps 3, six blobs": (_blobs, {"skip_gaps": 3}, {"sensor": _persp((24, 24), origin=(4.5, 0.3, 0.2))},
                                {}, None),
     "pre, trilinear": (_blob, {"order": "pre"}, {}, {}, None),

@@ -259,7 +259,8 @@ def camera_outside_medium_message(sensor, medium, shape) -> str:
     """The warning for a sensor inside a medium's shape that does not name that medium as its own."""
     sid = sensor.id() or "the sensor"
     mid = medium.id() if medium is not None else ""
-    ref = (f'<ref id="{mid}" name="medium"/> to the sensor (Python: "medium": {{"type": "ref", "id": "{mid}"}})'
+    ref = (f'<ref id="{mid}" name="medium"/> to the sensor (Python: "medium": {{"type": "ref", "id": "{mid}"}}; '
+           "the medium declared at the scene's top level with that id, the shape's interior a ref to it too)"
            if mid else 'the medium an id and <ref id="..." name="medium"/> to the sensor')
     return (f"sensor {sid!r} is inside shape {shape.id() or '(no id)'!r}, whose interior medium "
             f"{mid or '(no id)'!r} it does not name as its medium: its rays start outside every medium, as "
