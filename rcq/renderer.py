@@ -1039,6 +1039,20 @@ class VolumeRenderer:
                 if point_inside_shape(scene, sh, p, box):
                     warnings.warn("raycast: " + camera_outside_medium_message(sensor, g.medium, sh), stacklevel=5)
                     return
+        if sensor_medium is not None and sensor_medium.is_homogeneous():
+            # the sensor's homogeneous medium with the camera outside its shapes: volpath's medium is unbounded
+            # (Medium::intersect_aabb), so it attenuates from the camera on and absorbs every ray that meets no
+            # surface; raycast's ends at its shapes' box
+            for g in self._grids:
+                if g.medium.ptr == sensor_medium.ptr and not any(point_inside_shape(scene, sh, p) for sh in g.shapes):
+                    warnings.warn(
+                        f"raycast: sensor {sensor.id() or 'the sensor'!r} names the homogeneous medium "
+                        f"{sensor_medium.id() or '(no id)'!r} as its medium but is outside every shape that holds "
+                        "it: volpath fills space with it from the camera on (Mitsuba's homogeneous medium is "
+                        "unbounded: measured image mean 0.040 against raycast's 0.743 on a sphere), raycast reads "
+                        "it within its shapes' box only; remove the sensor's medium if the camera is not in it",
+                        stacklevel=5)
+                    return
 
     def backward(self, scene, ray, sampler, dL, d_opacity=None, plan=None, drop_rest: bool = False) -> None:
         r"""Reverse mode for camera rays: accumulate into the parameters' gradients the derivative of

@@ -146,3 +146,34 @@ def test_compare_leaves_out_volpaths_zero_for_rays_that_escape_the_sensors_mediu
     assert sensor_medium_outside(_scene({"type": "raycast"}, (0.0, 0.0, 3.0), False)) is None
     assert sensor_medium_outside(_scene({"type": "raycast"}, (0.0, 0.0, 0.2), True)) is None
     assert not volpath_escapes(_scene({"type": "raycast"}, (0.0, 0.0, 0.2), True))[0].any()
+
+
+def test_a_sensors_homogeneous_medium_with_the_camera_outside_its_shape_is_said():
+    """The sensor names a homogeneous medium (sigma_t 0.5) held by a unit sphere, the camera outside the
+    sphere, as a Mitsuba user writes "the camera is in the fog". volpath's homogeneous medium is unbounded:
+    it attenuates from the camera on and absorbs every ray that meets no surface (image mean 0.040 at 64 spp,
+    16x16); raycast's ends at the sphere's box (0.743; 0.855 without the sensor's medium, volpath 0.855).
+    Before: nothing said, by raycast or by compare. Now raycast warns, naming the sensor and the medium and
+    the remedy, and compare's :func:`sensor_medium_outside` names it (its WARNING line)."""
+    from rcq.analysis.compare import sensor_medium_outside
+
+    def scene(origin, sensor_medium=True):
+        sensor = {"type": "perspective", "fov": 50, "film": {"type": "hdrfilm", "width": 8, "height": 8},
+                  "to_world": T().look_at(origin=list(origin), target=[0, 0, 0], up=[0, 1, 0])}
+        if sensor_medium:
+            sensor["medium"] = {"type": "ref", "id": "fog"}
+        return mi.load_dict({"type": "scene", "integrator": {"type": "raycast"},
+                             "fog": {"type": "homogeneous", "sigma_t": 0.5, "albedo": 0.0},
+                             "ball": {"type": "sphere", "bsdf": {"type": "null"},
+                                      "interior": {"type": "ref", "id": "fog"}},
+                             "env": {"type": "constant", "radiance": 1.0}, "cam": sensor})
+
+    outside = scene((0.3, 0.5, 3.5))
+    with pytest.warns(UserWarning, match="names the homogeneous medium 'fog' as its medium but is outside"):
+        _render(outside, spp=1)
+    assert sensor_medium_outside(outside) == "fog"
+    inside = scene((0.1, 0.0, 0.2))  # in the ball: nothing to say
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _render(inside, spp=1)
+    assert sensor_medium_outside(inside) is None

@@ -266,18 +266,19 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = 16):
 
 
 def sensor_medium_outside(scene) -> str | None:
-    """The id of the first sensor's ``medium`` where that is a heterogeneous medium and the camera is outside
-    every shape that holds it, else None. volpath 3.9.1 is biased there beyond its escaping rays' 0
-    (:func:`volpath_escapes`): measured on a unit cube seen from outside with the cube's medium on the
-    sensor (32x32, 256 spp), the pixels whose rays all cross the cube 0.3 to 1.3 % darker than raycast and
-    than volpath itself with ``has_spectral_extinction=false`` (image mean 0.7890 both, 0.5389 with the
-    default); with it false, the pixels along the cube's edges 0.1 to 0.2 % darker than volpath without the
-    sensor's medium (16x16, 1024 spp), which compare's region test sees (p 0.0014 at 24x24)."""
+    """The id of the first sensor's ``medium`` where the camera is outside every shape that holds it, else None (a
+    homogeneous medium: volpath's is unbounded, raycast's ends at its shapes' box). With a heterogeneous one
+    volpath 3.9.1 is biased there beyond its escaping rays' 0 (:func:`volpath_escapes`): measured on a unit cube
+    seen from outside with the cube's medium on the sensor (32x32, 256 spp), the pixels whose rays all cross the
+    cube 0.3 to 1.3 % darker than raycast and than volpath itself with ``has_spectral_extinction=false`` (image
+    mean 0.7890 both, 0.5389 with the default); with it false, the pixels along the cube's edges 0.1 to 0.2 %
+    darker than volpath without the sensor's medium (16x16, 1024 spp), which compare's region test sees (p
+    0.0014 at 24x24)."""
     from rcq.march.extent import point_inside_shape, sensor_position
 
     sensor = scene.sensors()[0]
     m, p = sensor.get_medium(), sensor_position(sensor)
-    if m is None or p is None or m.is_homogeneous():
+    if m is None or p is None:
         return None
     holders = [sh for sh in scene.shapes() if sh.is_medium_transition() and sh.interior_medium() is not None
                and sh.interior_medium().ptr == m.ptr]
@@ -485,7 +486,12 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     outside = sensor_medium_outside(scene)
     if outside is not None:
         result["volpath_sensor_medium_outside"] = outside
-        progress(f"WARNING: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
+        homogeneous = scene.sensors()[0].get_medium().is_homogeneous()
+        progress(f"WARNING: the sensor names the homogeneous medium {outside!r} but the camera is outside its "
+                 "shape: volpath's homogeneous medium is unbounded (it attenuates from the camera on and absorbs "
+                 "every ray that meets no surface), raycast's ends at its shapes' box, so they disagree there by "
+                 "model; remove the sensor's medium if the camera is not in it" if homogeneous else
+                 f"WARNING: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
                  "3.9.1 darkens such a view beyond any pixels left out (measured: 0.3-1.3 % where the rays cross "
                  "the shape; with has_spectral_extinction=false 0.1-0.2 % along its edges), so a FAIL here may "
                  "be volpath's; remove the sensor's medium if the camera is not in it")
