@@ -1,8 +1,8 @@
 """The wheel works: built from this checkout, installed into a fresh virtual
 environment, and used from a folder outside the checkout.
 
-Marked ``wheel``: part of the default run (about a minute on 2 cores, most
-of it ``rcq study --quick``), left out with ``-m 'not wheel'``. It needs
+Marked ``wheel``: part of the default run, left out with ``-m 'not wheel'``;
+the wheel's ``rcq study --quick`` is marked ``slow`` as well (opt-in: ``-m slow``). It needs
 ``python3 -m venv``; the wheel is installed without its dependencies, which
 come from the running environment's site-packages (``run.sh test`` installs
 them into ``.venv-test`` from the pins).
@@ -31,6 +31,29 @@ def _run(argv, cwd, env=None, timeout=600):
     proc = subprocess.run([str(a) for a in argv], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == 0, f"{argv} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     return proc
+
+
+#: The source tree's folders and the packages they install as (pyproject.toml's package-dir).
+SOURCES = (("rcq", "rcq"), ("plugins", "rcq.plugins"), ("scenes", "rcq.scenes"))
+#: argv[1:]: module names. Prints rcq.scenes' file, then each module imported, then each one's file.
+IMPORT_ALL = """import importlib, sys
+import rcq
+rcq.set_variant("llvm_ad_rgb")
+import rcq.scenes
+mods = [importlib.import_module(m) for m in sys.argv[1:]]
+print(rcq.scenes.__file__, *(m.__name__ for m in mods), *(m.__file__ for m in mods), sep="\\n")
+"""
+
+
+def _modules() -> list[str]:
+    """Every module of the source tree, by the name the wheel installs it as (not ``__main__``, which runs)."""
+    out = []
+    for folder, package in SOURCES:
+        for f in sorted((CHECKOUT / folder).rglob("*.py")):
+            parts = [p for p in f.relative_to(CHECKOUT / folder).with_suffix("").parts if p != "__init__"]
+            if parts[-1:] != ["__main__"]:
+                out.append(".".join([package, *parts]))
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -72,9 +95,14 @@ def installed(tmp_path_factory):
 def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
     venv, env, _ = installed
     rcq = venv / "bin" / "rcq"
-    where = _run([venv / "bin" / "python", "-c", "import rcq.plugins, rcq.scenes; print(rcq.scenes.__file__)"],
-                 tmp_path, env).stdout.strip()
+    # One process: where the package is, and every module of the source tree imported from the wheel (a
+    # subpackage left out of pyproject.toml's list, which the whole study below found only by running).
+    mods = _modules()
+    where, *imported = _run([venv / "bin" / "python", "-c", IMPORT_ALL, *mods], tmp_path, env).stdout.splitlines()
     assert where.startswith(str(venv)), where  # the installed package, not a source tree
+    names, files = imported[:len(mods)], imported[len(mods):]
+    assert len(mods) > 60 and names == mods and len(files) == len(mods), sorted(set(mods) ^ set(names))
+    assert all(f.startswith(str(venv)) for f in files), files
 
     out = _run([rcq, "scenes"], tmp_path, env).stdout
     cache = Path(env["XDG_CACHE_HOME"]) / "rcq"
@@ -102,7 +130,17 @@ def test_wheel_commands_from_outside_the_checkout(installed, tmp_path):
     _run([rcq, "scene", scan, "-o", "scan/scene.xml", "--preset", "ct-bone"], tmp_path, env)
     assert (tmp_path / "scan" / "data" / "scene.vol").is_file()
 
-    _run([rcq, "study", "--quick", "-o", "study"], tmp_path, env)
+
+
+@pytest.mark.slow
+def test_wheel_runs_the_quick_study(installed, tmp_path):
+    """``rcq study --quick`` from the wheel (opt-in, ``-m slow``: the whole quick study, 50 to 150 s of a
+    2-core machine). The default run keeps what it covered: the wheel's modules (every one imported from
+    the wheel above), its scenes and their data made in a fresh cache (above, the MNI scan's mni.vol among
+    them), and the quick study itself run by ``tests/test_study.py::test_quick_study`` on the rcq under
+    test, which ``run.sh test`` installs from a wheel of this tree (not editable)."""
+    venv, env, _ = installed
+    _run([venv / "bin" / "rcq", "study", "--quick", "-o", "study"], tmp_path, env)
     assert (tmp_path / "study" / "index.html").stat().st_size > 0
     assert (tmp_path / "study" / "results.json").stat().st_size > 0
     page = (tmp_path / "study" / "index.html").read_text(encoding="utf-8")
