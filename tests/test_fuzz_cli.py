@@ -9,6 +9,7 @@ negative exit status.
 
 import contextlib
 import io as _io
+import json
 import os
 import random
 import shutil
@@ -168,21 +169,65 @@ SUBPROCESS_CASES = [
 ]
 
 
+#: ``python -m rcq.cli ARGV`` for each ARGV of the JSON list argv[1], one after the other in this one process, as
+#: ``-m`` runs it (runpy, ``rcq.cli`` as ``__main__``); each case's stdout and stderr caught at their file
+#: descriptors (C++ output from Mitsuba and Dr.Jit included). Its own stdout: one JSON line [argv] before each
+#: case (a signal then names the case it killed) and [exit status, stdout, stderr] after it.
+BATCH = """import json, os, runpy, sys, tempfile
+for argv in json.loads(sys.argv[1]):
+    print(json.dumps([argv]), flush=True)
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        os.dup2(out.fileno(), 1)
+        os.dup2(err.fileno(), 2)
+        sys.argv = ["rcq", *argv]
+        try:
+            runpy.run_module("rcq.cli", run_name="__main__", alter_sys=True)
+            code = 0
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            for fd, old in zip((1, 2), saved):
+                os.dup2(old, fd)
+                os.close(old)
+        out.seek(0)
+        err.seek(0)
+        print(json.dumps([code, out.read().decode(), err.read().decode()]), flush=True)
+"""
+
+
 def test_fuzz_cli_subprocess(tmp_path):
+    """The cases below in one process of their own (BATCH), not one each: a signal (SIGFPE, SIGABRT) in any
+    of them still ends it with a negative status, which fails here, naming the case; what the process writes
+    outside the cases (Dr.Jit's or Mitsuba's messages at exit) must be nothing. Eight processes took 122 s
+    on a 2-core machine at a load of 7 to 10 (the Python, Mitsuba and rcq imports, each time); this one 29 s
+    in the same pytest run (23 s alone)."""
     garbage = tmp_path / "garbage.xml"
     garbage.write_bytes(os.urandom(300))
+    refused = []
     for argv in SUBPROCESS_CASES:
         argv = [str(garbage) if a == "GARBAGE" else a for a in argv]
         out = str(tmp_path / ("sw" if argv[0] == "sweep" else "x.exr"))
-        proc = subprocess.run([sys.executable, "-m", "rcq.cli", *argv, "-o", out], capture_output=True, text=True,
-                              timeout=120, cwd=tmp_path)
-        assert proc.returncode == 2, (argv, proc.returncode, proc.stderr)  # not -8 (SIGFPE) or -6
-        lines = proc.stderr.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("rcq: error: "), (argv, proc.stderr)
+        refused.append(([*argv, "-o", out], out))
+    # And a run that succeeds leaves stderr empty (no stray warnings from Mitsuba or Dr.Jit); -t 1 last, as it
+    # keeps the process's thread count at 1.
+    succeed = [["sweep", "iso", "--param", "samples_per_voxel=1,2", "-D", "res=8", "-o", str(tmp_path / "ok")],
+               ["render", "absorb", "-D", "res=8", "-t", "1", "-o", str(tmp_path / "ok.exr")]]
+    cases = [a for a, _ in refused] + succeed
+    proc = subprocess.run([sys.executable, "-c", BATCH, json.dumps(cases)], capture_output=True, text=True,
+                          timeout=600, cwd=tmp_path)
+    lines = [json.loads(ln) for ln in proc.stdout.splitlines()]
+    started = [ln[0] for ln in lines[0::2]]
+    assert proc.returncode == 0 and proc.stderr == "", (started[-1:], proc.returncode, proc.stderr)
+    assert started == cases and len(lines) == 2 * len(cases), lines
+    results = lines[1::2]
+    for (argv, out), (code, _, err) in zip(refused, results, strict=False):
+        assert code == 2, (argv, code, err)  # not -8 (SIGFPE) or -6: the process would have ended
+        err_lines = err.strip().splitlines()
+        assert len(err_lines) == 1 and err_lines[0].startswith("rcq: error: "), (argv, err)
         assert not os.path.exists(out), argv  # refused before anything was written
-    # And a run that succeeds leaves stderr empty (no stray warnings from Mitsuba or Dr.Jit).
-    for argv in (["render", "absorb", "-D", "res=8", "-t", "1", "-o", str(tmp_path / "ok.exr")],
-                 ["sweep", "iso", "--param", "samples_per_voxel=1,2", "-D", "res=8", "-o", str(tmp_path / "ok")]):
-        proc = subprocess.run([sys.executable, "-m", "rcq.cli", *argv], capture_output=True, text=True,
-                              timeout=120, cwd=tmp_path)
-        assert proc.returncode == 0 and proc.stderr == "", (argv, proc.stderr)
+    for argv, (code, _, err) in zip(succeed, results[len(refused):], strict=True):
+        assert code == 0 and err == "", (argv, err)
