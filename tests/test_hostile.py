@@ -138,14 +138,17 @@ def _run_and_kill(argv, marker: str, count: int, cwd, timeout=120):
     return seen
 
 
-def test_killed_sweep_resumes(tmp_path):
+def test_killed_sweep_resumes(tmp_path, capsys):
+    """The sweep killed (SIGKILL) in a process of its own after two renders, then resumed here, in-process (as
+    test_study.py's resume is), not in a second process: 94 s before and 63 s after, run in that order, 70 s
+    and 78 s run in the other (a 2-core machine at a load of 9 to 12: about one process start less)."""
     out = tmp_path / "sw"
     argv = ["sweep", scene_path("iso.xml"), "--param", "samples_per_voxel=1,2,4,8,16,32", "-D", "res=48",
             "-o", str(out)]
     assert _run_and_kill(argv, "] samples_per_voxel", 2, tmp_path) == 2
     done = {p.name for p in out.iterdir() if p.suffix == ".json"}
     assert 2 <= len(done) < 6
-    proc = subprocess.run([sys.executable, "-m", "rcq.cli", *argv], capture_output=True, text=True, cwd=tmp_path)
-    assert proc.returncode == 0
-    assert proc.stdout.count("done before, kept") >= 2
+    capsys.readouterr()
+    assert cli.main(argv) == 0
+    assert capsys.readouterr().out.count("done before, kept") >= 2
     assert (out / "results.json").is_file()
