@@ -85,6 +85,21 @@ def scene_data():
     return rcq.scenes.materialise(quiet=True)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _gc_frozen():
+    """The garbage collection after each test (:func:`_llvm_variant`) looks only at what is new since the one
+    before: the objects that outlived a test are frozen (``gc.freeze``), so that a collection does not walk
+    the imported modules again (Mitsuba, Dr.Jit, NumPy, SciPy, Matplotlib: 0.72 s a collection on this
+    2-core machine at a load of 10, which each test's teardown spent). A module's end unfreezes them all
+    and collects, so that what the module left in a reference cycle (a module-scoped scene) is freed."""
+    gc.collect()
+    gc.freeze()
+    yield
+    gc.unfreeze()
+    gc.collect()
+    gc.freeze()
+
+
 @pytest.fixture(autouse=True)
 def _llvm_variant():
     if mi.variant() != "llvm_ad_rgb":
@@ -92,6 +107,7 @@ def _llvm_variant():
     yield
     dr.sync_thread()
     gc.collect()
+    gc.freeze()
 
 
 @pytest.fixture(autouse=True)
