@@ -1586,6 +1586,61 @@ def _check_data_file(path: str) -> None:
                          "correct the header's file names")
 
 
+#: header fields placing a scan (MetaIO reads Offset, Origin and Position as one, so too the matrices)
+_GEOMETRY_FIELDS = {"nrrd": ("space origin", "space directions"),
+                    "meta": ("offset", "origin", "position", "transformmatrix", "rotation", "orientation",
+                             "elementspacing", "centerofrotation")}
+
+
+def _check_geometry_numbers(path: str) -> None:
+    """Refuse a NRRD's or MetaImage's placement fields that hold NaN or Inf, naming the field: NrrdIO reads a
+    ``space origin`` of (nan,nan,nan) as 0 and refuses one NaN among numbers with a message naming no field;
+    MetaIO drops an ``Offset`` holding a NaN (all three become 0) or reads the NaN as 0."""
+    low = path.lower()
+    nrrd = low.endswith((".nrrd", ".nhdr"))
+    if not nrrd and not low.endswith((".mha", ".mhd")):
+        return
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return
+    if nrrd:
+        fields, _ = _nrrd_header(head)
+    else:
+        fields = {}
+        for line in head.split(b"\n"):
+            key, sep, value = line.decode("latin-1").partition("=")
+            if not sep:
+                continue
+            fields[key.strip().lower()] = value.strip()
+            if key.strip().lower() == "elementdatafile":
+                break
+    for key in _GEOMETRY_FIELDS["nrrd" if nrrd else "meta"]:
+        value = fields.get(key)
+        if value is None:
+            continue
+        bad = []
+        for tok in re.split(r"[\s,()]+", value):
+            try:
+                if not np.isfinite(float(tok)):
+                    bad.append(tok)
+            except ValueError:
+                continue  # 'none' (a non-spatial axis of a NRRD) and the like: ITK's to judge
+        if bad:
+            name = next((k for k in re.findall(r"^[ \t]*([^:=\n]+?)[ \t]*[:=]", head.decode("latin-1"), re.M)
+                         if k.strip().lower() == key), key)
+            what = ("the world position (mm) of voxel (0, 0, 0)'s centre" if key in ("space origin", "offset",
+                                                                                     "origin", "position")
+                    else "the voxel spacing (mm)" if key == "elementspacing"
+                    else "the centre of rotation (mm)" if key == "centerofrotation"
+                    else "the directions of the index axes (one vector per axis, its length the spacing)"
+                    if key == "space directions" else "the direction cosines of the index axes")
+            raise SceneError(f"scan {path!r}: its header's {name!r} is {value!r}, which holds {bad[0]!r}; it is "
+                             f"{what} and must be finite numbers (ITK would read a NaN there as 0, or refuse the "
+                             f"file without naming the field): correct the header's {name!r}")
+
+
 def _vtk_array(path: str) -> tuple[str, str | None]:
     """``FILE.vti#NAME`` (or ``.pvti``; not a file of that name) as ``(FILE.vti, NAME)``; else ``(path, None)``."""
     head, sep, name = path.rpartition("#")
@@ -1704,6 +1759,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
 
             check_legacy(path)
         _check_data_file(path)
+        _check_geometry_numbers(path)
         shown = sitk.ProcessObject.GetGlobalWarningDisplay()
         if low.endswith(NIFTI_EXTENSIONS):  # ITK's multi-line "WARNING: ... has unexpected scales in sform" on
             sitk.ProcessObject.SetGlobalWarningDisplay(False)  # stderr: rcq places NIfTI by nibabel's affine
