@@ -54,3 +54,20 @@ def test_metaimage_nonfinite_geometry_refused_naming_field(tmp_path, field):
         read_scan(path)
     ok = read_scan(_mha(tmp_path / "ok.mha", "Offset = 1 2 3\n"))
     assert np.allclose(ok.origin, [-1, -2, 3])
+
+
+@pytest.mark.parametrize("preset", ["auto", "mr-generic", "ct-bone@data"])
+def test_preset_over_too_wide_data_range_names_the_range(preset):
+    """Data spanning 1e37 to 1.7e38 (float32, 16^3), ``rcq render big.npy --preset auto``: refused with
+    "transfer function: control points 1 and 2 (values 1.16387e+37, 6.88778e+37): a colour or opacity changes
+    by 5.58e-39 per unit value, below float32's smallest normal", about a TF the user never wrote. Now the
+    error names the preset and the scan's range [1e+37, 1.7e+38] and says to rescale the data."""
+    from rcq.errors import OptionError
+    from rcq.io.readers import Scan
+    from rcq.scan import render
+
+    data = np.linspace(1e37, 1.7e38, 16 ** 3, dtype=np.float64).reshape(16, 16, 16).astype(np.float32)
+    scan = Scan(data=data, spacing=np.ones(3), origin=np.zeros(3), direction=np.eye(3), source="big.npy")
+    with pytest.raises(OptionError, match=r"scan's values span \[1e\+37, 1\.7e\+38\].*rescale the data") as info:
+        render.prepare(scan, preset=preset, res=32)
+    assert "control points" not in str(info.value)

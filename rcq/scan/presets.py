@@ -201,7 +201,8 @@ def rescaled(preset: Preset, lo: float, hi: float, where: str) -> Preset:
     else:
         raise OptionError(f"{where}: '@' rescales TFs of type 'color_opacity', 'linear' or 'colormap' (got "
                           f"{kind!r})")
-    transfer.from_json(tf)
+    _fitted_tf(tf, lo, hi, where, "the ends of", "the scan's values span" if where.endswith("@data")
+               else "the range to rescale to is")
     return dataclasses.replace(preset, tf=tf, source=f"{preset.source}; rescaled to [{lo:g}, {hi:g}]")
 
 
@@ -410,4 +411,23 @@ def resolve(preset: Preset, data: np.ndarray, padding=None) -> tuple[transfer.Tr
                 for r, v in zip(tf[key], _percentiles(data, ps, padding), strict=True):
                     r[0] = float(v)
         info["resolved"] = tf
+        return _fitted_tf(tf, float(np.min(data)), float(np.max(data)), preset.name, "percentiles of",
+                          "the scan's values span"), info
     return transfer.from_json(tf), info
+
+
+def _fitted_tf(tf: dict, lo: float, hi: float, where: str, how: str, span: str):
+    """``transfer.from_json(tf)`` for a TF that rcq spread over the data's range [lo, hi] (a percentile preset,
+    '@data'): where float32 cannot evaluate it, an error about the data's range, not about control points the
+    user never wrote."""
+    try:
+        return transfer.from_json(tf)
+    except OptionError as exc:
+        if "smallest normal" not in str(exc) and "beyond float32's range" not in str(exc):
+            raise
+        scale = 10.0 ** (np.floor(np.log10(max(abs(lo), abs(hi)))) - 3)
+        raise OptionError(f"preset {where!r}: {span} [{lo:.4g}, {hi:.4g}], too wide a range for "
+                          f"float32 (the renderer's type): a TF placed at {how} that range changes colour and "
+                          "opacity by less than float32's smallest normal (1.18e-38) per unit value, which the "
+                          "backend flushes to 0 (a flat TF); rcq renders data whose range is below about 1e37: "
+                          f"rescale the data first (e.g. numpy.save('scaled.npy', data / {scale:.0e}))") from None
