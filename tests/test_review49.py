@@ -71,3 +71,33 @@ def test_preset_over_too_wide_data_range_names_the_range(preset):
     with pytest.raises(OptionError, match=r"scan's values span \[1e\+37, 1\.7e\+38\].*rescale the data") as info:
         render.prepare(scan, preset=preset, res=32)
     assert "control points" not in str(info.value)
+
+
+def test_joined_multiframe_parts_of_int32_and_float32_are_float32(tmp_path):
+    """A CT in two Enhanced CT files of one series (5 frames of 6 x 7 each), the second with its own Rescale
+    Slope per frame (1, 1, 2, 2, 2), ``rcq render ct/``: part0 reads as int32, part1 as float32, and the
+    joined volume was float64 (twice the memory of float32). Now float32, the values the same (first column
+    -1000 ... 1520, 4904, 5744, 6584); integers beyond 2^24 (not exact in float32) still join as float64."""
+    pydicom = pytest.importorskip("pydicom")
+    from rcq.io.readers import _joined_type
+    from tests.test_review33 import _enhanced
+
+    folder = tmp_path / "ct"
+    folder.mkdir()
+    hu = (np.arange(10 * 6 * 7).reshape(10, 6, 7) * 10 - 1000).astype(np.int16)
+    rescales = [(1.0, -1024.0)] * 2 + [(2.0, -1024.0)] * 3
+    p0 = _enhanced(folder / "part0.dcm", hu[:5] + 1024, origin=(-10.0, -20.0, 30.0))
+    p1 = _enhanced(folder / "part1.dcm", hu[5:] + 1024, origin=(-10.0, -20.0, 40.0), rescales=rescales)
+    first, ds = pydicom.dcmread(p0), pydicom.dcmread(p1)
+    ds.SeriesInstanceUID, ds.StudyInstanceUID = first.SeriesInstanceUID, first.StudyInstanceUID
+    ds.save_as(p1)
+    scan = read_scan(str(folder))
+    want = np.concatenate([hu[:5].astype(np.float64),
+                           [(hu[5 + k].astype(np.float64) + 1024) * s + i for k, (s, i) in enumerate(rescales)]])
+    assert scan.data.dtype == np.float32
+    np.testing.assert_array_equal(scan.data, want)
+    assert scan.data[:, 0, 0].tolist() == [-1000, -580, -160, 260, 680, 1100, 1520, 4904, 5744, 6584]
+    big = np.array([1 << 24, (1 << 24) + 1], np.int32)
+    assert _joined_type(big, np.zeros(2, np.float32)) == np.float64
+    assert _joined_type(big[:1], np.zeros(2, np.float32)) == np.float32
+    assert _joined_type(np.zeros(2, np.float32), np.array([-(1 << 24) - 1], np.int32)) == np.float64

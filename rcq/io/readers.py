@@ -771,8 +771,9 @@ def _read_multiframe_series(folder: str, files, member: str | None, volume: int 
         if data is None:
             data = np.empty((max(sum(counts), n),) + part.data.shape[1:], part.data.dtype)
         if part.data.shape[1:] == data.shape[1:]:  # else refused below, naming the part
-            if np.result_type(data.dtype, part.data.dtype) != data.dtype:  # parts of other types (rare)
-                data = data.astype(np.result_type(data.dtype, part.data.dtype))
+            joined = _joined_type(data[:at], part.data)
+            if joined != data.dtype:  # parts of other types (rare: one rescaled frame by frame, float32)
+                data = data.astype(joined)
             if at + n > data.shape[0]:  # a header's frame count short of the frames read (rare)
                 data = np.concatenate([data[:at], np.empty((at + n - data.shape[0],) + data.shape[1:], data.dtype),
                                        data[at:]])
@@ -804,6 +805,21 @@ def _read_multiframe_series(folder: str, files, member: str | None, volume: int 
     pads = {p.padding for p in parts}
     return Scan(data=data, spacing=first.spacing, origin=first.origin, direction=first.direction, source=folder,
                 format="dicom", padding=pads.pop() if len(pads) == 1 else None)
+
+
+def _joined_type(have: np.ndarray, part: np.ndarray) -> np.dtype:
+    """The type holding the voxels ``have`` (the parts joined so far) and ``part`` alike: NumPy's, except
+    float32 where it says float64 for integers and float32 (a part rescaled frame by frame next to one read as
+    int32) and the integers lie within float32's exact ones (2^24): the values the same, half the memory."""
+    out = np.result_type(have.dtype, part.dtype)
+    if out != np.float64 or np.float64 in (have.dtype, part.dtype) \
+            or not all(a.dtype == np.float32 or a.dtype.kind in "biu" for a in (have, part)):
+        return out
+    exact = 1 << 24
+    for a in (have, part):
+        if a.dtype.kind in "iu" and a.size and (int(a.min()) < -exact or int(a.max()) > exact):
+            return out
+    return np.dtype(np.float32)
 
 
 def _permute_frames(data: np.ndarray, perm) -> None:
