@@ -101,3 +101,24 @@ def test_joined_multiframe_parts_of_int32_and_float32_are_float32(tmp_path):
     assert _joined_type(big, np.zeros(2, np.float32)) == np.float64
     assert _joined_type(big[:1], np.zeros(2, np.float32)) == np.float32
     assert _joined_type(np.zeros(2, np.float32), np.array([-(1 << 24) - 1], np.int32)) == np.float64
+
+
+@pytest.mark.parametrize("attrs", ['Origin="nan 0 0" Spacing="1 1 1"',
+                                   'Origin="0 0 0" Spacing="1 1 1" Direction="1 0 0 0 nan 0 0 0 1"'])
+def test_vti_nonfinite_placement_refused_naming_attribute(tmp_path, attrs):
+    """A .vti whose ImageData has ``Origin="nan 0 0"``: read_scan gave origin (nan, nan, nan) (RAS, the NaN
+    spread by the LPS flip), silently; a NaN in ``Direction`` likewise. Now a SceneError naming the file and
+    the attribute; a Scan built with a NaN origin is refused too."""
+    from rcq.io.readers import Scan
+
+    values = " ".join(map(str, range(24)))
+    (tmp_path / "o.vti").write_text(
+        '<?xml version="1.0"?>\n<VTKFile type="ImageData" version="1.0" byte_order="LittleEndian">'
+        f'<ImageData WholeExtent="0 3 0 2 0 1" {attrs}><Piece Extent="0 3 0 2 0 1"><PointData Scalars="v">'
+        f'<DataArray type="Int16" Name="v" format="ascii">{values}</DataArray></PointData></Piece></ImageData>'
+        "</VTKFile>")
+    name = "Direction" if "Direction" in attrs else "Origin"
+    with pytest.raises(SceneError, match=rf"o\.vti.*'{name}'.*finite"):
+        read_scan(str(tmp_path / "o.vti"))
+    with pytest.raises(SceneError, match="placement must be finite"):
+        Scan(data=np.zeros((2, 2, 2)), spacing=np.ones(3), origin=[np.nan, 0, 0], direction=np.eye(3), source="x")

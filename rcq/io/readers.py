@@ -108,6 +108,10 @@ class Scan:
                              "renders booleans, integers and floats")
         if not np.all(np.isfinite(self.spacing)) or np.any(self.spacing <= 0):
             raise SceneError(f"scan {self.source!r}: voxel spacing must be positive (got {self.spacing.tolist()})")
+        if not (np.all(np.isfinite(self.origin)) and np.all(np.isfinite(self.direction))):
+            raise SceneError(f"scan {self.source!r}: its placement must be finite numbers (got origin "
+                             f"{self.origin.tolist()}, axis directions {self.direction.T.tolist()}): correct the "
+                             "file's origin and directions (VTK: 'Origin', 'Direction'; NIfTI: the sform/qform)")
         if self.data.dtype.kind in "fc":
             lo, hi = float(np.min(self.data)), float(np.max(self.data))  # NaN where any voxel is: no mask needed
             bad = False if np.isfinite(lo) and np.isfinite(hi) else ~np.isfinite(self.data)
@@ -1765,6 +1769,10 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         from rcq.io.vtkfile import read_vti
 
         data, spc, origin, direction = read_vti(path, array)
+        for name, v in (("Direction", direction), ("Origin", origin)):  # a NaN direction spreads to the origin
+            if not np.all(np.isfinite(v)):  # else NaN everywhere in RAS (a product with LPS_TO_RAS): named here
+                raise SceneError(f"scan {path!r}: its image's {name!r} ({' '.join(f'{x:g}' for x in np.ravel(v))}) "
+                                 "must be finite numbers: correct the file's " + repr(name))
         scan = Scan(data=data, spacing=spc, origin=LPS_TO_RAS @ origin, direction=LPS_TO_RAS @ direction,
                     source=path, format="vti")
     elif low.endswith(SITK_EXTENSIONS + (".vtk",)):
