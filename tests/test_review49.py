@@ -122,3 +122,24 @@ def test_vti_nonfinite_placement_refused_naming_attribute(tmp_path, attrs):
         read_scan(str(tmp_path / "o.vti"))
     with pytest.raises(SceneError, match="placement must be finite"):
         Scan(data=np.zeros((2, 2, 2)), spacing=np.ones(3), origin=[np.nan, 0, 0], direction=np.eye(3), source="x")
+
+
+@pytest.mark.parametrize("kind,field", [("mha", "DimSize = 4 3 -2"), ("mha", "DimSize = 4 3 2.5"),
+                                        ("nrrd", "sizes: 4 3 0"), ("nrrd", "spacings: inf 1 1")])
+def test_bad_sizes_and_infinite_spacings_refused_naming_field(tmp_path, kind, field):
+    """MetaImage ``DimSize = 4 3 -2``: "its header describes 4x3x4294967294 voxels ... truncated"; ``DimSize =
+    4 3 2.5`` read as 4 x 3 x 2, silently; NRRD ``sizes: 4 3 0``: "[nrrd] _nrrdSizeCheck: axis 2 size is
+    zero!"; ``spacings: inf 1 1``: "[nrrd] _nrrdFieldCheck_spacings: axis 0 spacing (inf) invalid". Now each
+    names the header field and what it must be."""
+    key = field.split(" =")[0].split(":")[0]
+    if kind == "mha":
+        path = tmp_path / "s.mha"
+        path.write_bytes(("ObjectType = Image\nNDims = 3\n" + field + "\nElementType = MET_SHORT\n"
+                          "ElementDataFile = LOCAL\n").encode() + VOXELS)
+    else:
+        path = tmp_path / "s.nrrd"
+        sizes = "" if key == "sizes" else "sizes: 4 3 2\n"
+        path.write_bytes(("NRRD0004\ntype: short\ndimension: 3\n" + sizes + field + "\nendian: little\n"
+                          "encoding: raw\n\n").encode() + VOXELS)
+    with pytest.raises(SceneError, match=rf"s\.{kind}.*'{key}'.*(whole numbers|finite)"):
+        read_scan(str(path))

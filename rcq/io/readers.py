@@ -1636,6 +1636,17 @@ def _check_geometry_numbers(path: str) -> None:
             fields[key.strip().lower()] = value.strip()
             if key.strip().lower() == "elementdatafile":
                 break
+    size_key = "sizes" if nrrd else "dimsize"
+    if fields.get(size_key) is not None:
+        toks = fields[size_key].split()
+        if not toks or not all(re.fullmatch(r"\+?0*[1-9]\d*", t) for t in toks):
+            name = "sizes" if nrrd else "DimSize"
+            raise SceneError(f"scan {path!r}: its header's {name!r} is {fields[size_key]!r}; it must be the voxel "
+                             f"count along each axis, whole numbers of at least 1: correct the header's {name!r}")
+    if nrrd and "spacings" in fields and any(t.lower().lstrip("+-") in ("inf", "infinity")
+                                             for t in fields["spacings"].split()):
+        raise SceneError(f"scan {path!r}: its header's 'spacings' is {fields['spacings']!r}; each must be a finite "
+                         "spacing (mm), or nan where unknown: correct the header's 'spacings'")
     for key in _GEOMETRY_FIELDS["nrrd" if nrrd else "meta"]:
         value = fields.get(key)
         if value is None:
