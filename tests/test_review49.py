@@ -143,3 +143,19 @@ def test_bad_sizes_and_infinite_spacings_refused_naming_field(tmp_path, kind, fi
                           "encoding: raw\n\n").encode() + VOXELS)
     with pytest.raises(SceneError, match=rf"s\.{kind}.*'{key}'.*(whole numbers|finite)"):
         read_scan(str(path))
+
+
+@pytest.mark.parametrize("kw,said", [({"dtype": "object"}, r"'dtype' 'object'.*not a voxel type.*int16"),
+                                     ({"dtype": "U2"}, r"'dtype' 'U2'.*not a voxel type"),
+                                     ({"shape": (4, 3, 2.5)}, r"'shape' must be three voxel counts"),
+                                     ({"offset": 0.5}, r"'offset' a byte count")])
+def test_raw_dtype_and_fractional_counts_refused(tmp_path, kw, said):
+    """A raw file (48 bytes), ``read_scan('v.raw', shape=(4, 3, 2), dtype='object')``: "shape 4x3x2 of object
+    needs 192 bytes ... but the file has 48" (as if the size were wrong); ``shape=(4, 3, 2.5)`` was read as
+    4 x 3 x 2 and ``offset=0.5`` as 0, silently. Now each is refused naming the parameter; int16 still reads."""
+    path = tmp_path / "v.raw"
+    np.arange(24, dtype=np.int16).tofile(path)
+    args = {"shape": (4, 3, 2), "dtype": "int16", **kw}
+    with pytest.raises(SceneError, match=said):
+        read_scan(str(path), **args)
+    assert read_scan(str(path), shape=(4, 3, 2), dtype="int16").data[1, 2, 3] == 23

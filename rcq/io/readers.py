@@ -1536,6 +1536,9 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
         dt = np.dtype(dtype)
     except TypeError:
         raise SceneError(f"raw: 'dtype' {dtype!r} is not a NumPy dtype (e.g. uint8, int16, float32)") from None
+    if dt.kind not in "biufc" or dt.fields is not None or dt.subdtype is not None:  # else a size mismatch message
+        raise SceneError(f"raw {path!r}: 'dtype' {dtype!r} ({dt}) is not a voxel type rcq reads; give one of "
+                         "bool, int8/16/32/64, uint8/16/32/64, float16/32/64 (e.g. --dtype int16)")
     # a dtype may name its own order (NumPy's '>i2', '<f4'): kept, unless byte_order says the other
     own = {">": "big", "<": "little"}.get(str(dtype).strip()[:1]) if isinstance(dtype, str) else None
     if own is None and isinstance(dtype, np.dtype) and dtype.byteorder in "<>":
@@ -1545,6 +1548,8 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
     order = byte_order or own or "little"
     dt = dt.newbyteorder("<" if order == "little" else ">")
     try:
+        if any(float(s) != int(s) for s in shape) or float(offset) != int(offset):  # 2.5 voxels: not a count
+            raise ValueError
         x, y, z = (int(s) for s in shape)
         offset = int(offset)
     except (TypeError, ValueError):
