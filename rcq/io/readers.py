@@ -108,6 +108,10 @@ class Scan:
                              "renders booleans, integers and floats")
         if not np.all(np.isfinite(self.spacing)) or np.any(self.spacing <= 0):
             raise SceneError(f"scan {self.source!r}: voxel spacing must be positive (got {self.spacing.tolist()})")
+        if not (np.all(np.isfinite(self.origin)) and np.all(np.isfinite(self.direction))):
+            raise SceneError(f"scan {self.source!r}: its placement must be finite numbers (got origin "
+                             f"{self.origin.tolist()}, axis directions {self.direction.T.tolist()}): correct the "
+                             "file's origin and directions (VTK: 'Origin', 'Direction'; NIfTI: the sform/qform)")
         if self.data.dtype.kind in "fc":
             lo, hi = float(np.min(self.data)), float(np.max(self.data))  # NaN where any voxel is: no mask needed
             bad = False if np.isfinite(lo) and np.isfinite(hi) else ~np.isfinite(self.data)
@@ -771,8 +775,9 @@ def _read_multiframe_series(folder: str, files, member: str | None, volume: int 
         if data is None:
             data = np.empty((max(sum(counts), n),) + part.data.shape[1:], part.data.dtype)
         if part.data.shape[1:] == data.shape[1:]:  # else refused below, naming the part
-            if np.result_type(data.dtype, part.data.dtype) != data.dtype:  # parts of other types (rare)
-                data = data.astype(np.result_type(data.dtype, part.data.dtype))
+            joined = _joined_type(data[:at], part.data)
+            if joined != data.dtype:  # parts of other types (rare: one rescaled frame by frame, float32)
+                data = data.astype(joined)
             if at + n > data.shape[0]:  # a header's frame count short of the frames read (rare)
                 data = np.concatenate([data[:at], np.empty((at + n - data.shape[0],) + data.shape[1:], data.dtype),
                                        data[at:]])
@@ -804,6 +809,21 @@ def _read_multiframe_series(folder: str, files, member: str | None, volume: int 
     pads = {p.padding for p in parts}
     return Scan(data=data, spacing=first.spacing, origin=first.origin, direction=first.direction, source=folder,
                 format="dicom", padding=pads.pop() if len(pads) == 1 else None)
+
+
+def _joined_type(have: np.ndarray, part: np.ndarray) -> np.dtype:
+    """The type holding the voxels ``have`` (the parts joined so far) and ``part`` alike: NumPy's, except
+    float32 where it says float64 for integers and float32 (a part rescaled frame by frame next to one read as
+    int32) and the integers lie within float32's exact ones (2^24): the values the same, half the memory."""
+    out = np.result_type(have.dtype, part.dtype)
+    if out != np.float64 or np.float64 in (have.dtype, part.dtype) \
+            or not all(a.dtype == np.float32 or a.dtype.kind in "biu" for a in (have, part)):
+        return out
+    exact = 1 << 24
+    for a in (have, part):
+        if a.dtype.kind in "iu" and a.size and (int(a.min()) < -exact or int(a.max()) > exact):
+            return out
+    return np.dtype(np.float32)
 
 
 def _permute_frames(data: np.ndarray, perm) -> None:
@@ -1516,6 +1536,9 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
         dt = np.dtype(dtype)
     except TypeError:
         raise SceneError(f"raw: 'dtype' {dtype!r} is not a NumPy dtype (e.g. uint8, int16, float32)") from None
+    if dt.kind not in "biufc" or dt.fields is not None or dt.subdtype is not None:  # else a size mismatch message
+        raise SceneError(f"raw {path!r}: 'dtype' {dtype!r} ({dt}) is not a voxel type rcq reads; give one of "
+                         "bool, int8/16/32/64, uint8/16/32/64, float16/32/64 (e.g. --dtype int16)")
     # a dtype may name its own order (NumPy's '>i2', '<f4'): kept, unless byte_order says the other
     own = {">": "big", "<": "little"}.get(str(dtype).strip()[:1]) if isinstance(dtype, str) else None
     if own is None and isinstance(dtype, np.dtype) and dtype.byteorder in "<>":
@@ -1525,6 +1548,8 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
     order = byte_order or own or "little"
     dt = dt.newbyteorder("<" if order == "little" else ">")
     try:
+        if any(float(s) != int(s) for s in shape) or float(offset) != int(offset):  # 2.5 voxels: not a count
+            raise ValueError
         x, y, z = (int(s) for s in shape)
         offset = int(offset)
     except (TypeError, ValueError):
@@ -1584,6 +1609,72 @@ def _check_data_file(path: str) -> None:
         raise SceneError(f"scan {path!r} names {len(names)} data files ({name.split()[0]}), of which "
                          f"{len(missing)} {verb} not exist in {folder!r}: {listed}; put them beside the header or "
                          "correct the header's file names")
+
+
+#: header fields placing a scan (MetaIO reads Offset, Origin and Position as one, so too the matrices)
+_GEOMETRY_FIELDS = {"nrrd": ("space origin", "space directions"),
+                    "meta": ("offset", "origin", "position", "transformmatrix", "rotation", "orientation",
+                             "elementspacing", "centerofrotation")}
+
+
+def _check_geometry_numbers(path: str) -> None:
+    """Refuse a NRRD's or MetaImage's placement fields that hold NaN or Inf, naming the field: NrrdIO reads a
+    ``space origin`` of (nan,nan,nan) as 0 and refuses one NaN among numbers with a message naming no field;
+    MetaIO drops an ``Offset`` holding a NaN (all three become 0) or reads the NaN as 0."""
+    low = path.lower()
+    nrrd = low.endswith((".nrrd", ".nhdr"))
+    if not nrrd and not low.endswith((".mha", ".mhd")):
+        return
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return
+    if nrrd:
+        fields, _ = _nrrd_header(head)
+    else:
+        fields = {}
+        for line in head.split(b"\n"):
+            key, sep, value = line.decode("latin-1").partition("=")
+            if not sep:
+                continue
+            fields[key.strip().lower()] = value.strip()
+            if key.strip().lower() == "elementdatafile":
+                break
+    size_key = "sizes" if nrrd else "dimsize"
+    if fields.get(size_key) is not None:
+        toks = fields[size_key].split()
+        if not toks or not all(re.fullmatch(r"\+?0*[1-9]\d*", t) for t in toks):
+            name = "sizes" if nrrd else "DimSize"
+            raise SceneError(f"scan {path!r}: its header's {name!r} is {fields[size_key]!r}; it must be the voxel "
+                             f"count along each axis, whole numbers of at least 1: correct the header's {name!r}")
+    if nrrd and "spacings" in fields and any(t.lower().lstrip("+-") in ("inf", "infinity")
+                                             for t in fields["spacings"].split()):
+        raise SceneError(f"scan {path!r}: its header's 'spacings' is {fields['spacings']!r}; each must be a finite "
+                         "spacing (mm), or nan where unknown: correct the header's 'spacings'")
+    for key in _GEOMETRY_FIELDS["nrrd" if nrrd else "meta"]:
+        value = fields.get(key)
+        if value is None:
+            continue
+        bad = []
+        for tok in re.split(r"[\s,()]+", value):
+            try:
+                if not np.isfinite(float(tok)):
+                    bad.append(tok)
+            except ValueError:
+                continue  # 'none' (a non-spatial axis of a NRRD) and the like: ITK's to judge
+        if bad:
+            name = next((k for k in re.findall(r"^[ \t]*([^:=\n]+?)[ \t]*[:=]", head.decode("latin-1"), re.M)
+                         if k.strip().lower() == key), key)
+            what = ("the world position (mm) of voxel (0, 0, 0)'s centre" if key in ("space origin", "offset",
+                                                                                     "origin", "position")
+                    else "the voxel spacing (mm)" if key == "elementspacing"
+                    else "the centre of rotation (mm)" if key == "centerofrotation"
+                    else "the directions of the index axes (one vector per axis, its length the spacing)"
+                    if key == "space directions" else "the direction cosines of the index axes")
+            raise SceneError(f"scan {path!r}: its header's {name!r} is {value!r}, which holds {bad[0]!r}; it is "
+                             f"{what} and must be finite numbers (ITK would read a NaN there as 0, or refuse the "
+                             f"file without naming the field): correct the header's {name!r}")
 
 
 def _vtk_array(path: str) -> tuple[str, str | None]:
@@ -1694,6 +1785,10 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         from rcq.io.vtkfile import read_vti
 
         data, spc, origin, direction = read_vti(path, array)
+        for name, v in (("Direction", direction), ("Origin", origin)):  # a NaN direction spreads to the origin
+            if not np.all(np.isfinite(v)):  # else NaN everywhere in RAS (a product with LPS_TO_RAS): named here
+                raise SceneError(f"scan {path!r}: its image's {name!r} ({' '.join(f'{x:g}' for x in np.ravel(v))}) "
+                                 "must be finite numbers: correct the file's " + repr(name))
         scan = Scan(data=data, spacing=spc, origin=LPS_TO_RAS @ origin, direction=LPS_TO_RAS @ direction,
                     source=path, format="vti")
     elif low.endswith(SITK_EXTENSIONS + (".vtk",)):
@@ -1704,6 +1799,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
 
             check_legacy(path)
         _check_data_file(path)
+        _check_geometry_numbers(path)
         shown = sitk.ProcessObject.GetGlobalWarningDisplay()
         if low.endswith(NIFTI_EXTENSIONS):  # ITK's multi-line "WARNING: ... has unexpected scales in sform" on
             sitk.ProcessObject.SetGlobalWarningDisplay(False)  # stderr: rcq places NIfTI by nibabel's affine
