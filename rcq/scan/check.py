@@ -16,7 +16,9 @@ million for large grids), and says, with the data's range and the TF's:
 * almost no voxel (under 1 %) lies between the TF's first and last control
   points, which span under 5 % of the data's range: the TF was likely
   written for other units (a TF for data scaled to [0, 1] on Hounsfield
-  units), and its end values hold everywhere else.
+  units), and its end values hold everywhere else; said only where an end
+  value has opacity over 1 % of the voxels or more (not for a window or hat around an
+  iso-value, transparent beyond its points: a narrow iso-surface TF).
 """
 
 from __future__ import annotations
@@ -195,7 +197,12 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
                        f"first voxel and the image shows the box's surface ({where})")
     own = sub if pad is None else sub[~is_padding(sub, pad)]
     inside = float(np.mean((own >= x0) & (own <= x1))) if own.size else 0.0
-    if inside < 0.01 and 0 < x1 - x0 < 0.05 * (hi - lo):
+    # beyond its points a TF holds its end values: the sign of other units is an opaque end over the data's bulk
+    # (a [0, 1] TF ending opaque on Hounsfield units: a white block); a TF transparent beyond both ends (a window
+    # or a hat around an iso-value, as scenes/iso.xml's) is narrow by design and shows the iso-surface
+    _, a_ends = tf.eval_ref(np.array([x0 - 1.0 - abs(x0), x1 + 1.0 + abs(x1)]))
+    beyond = float(np.mean(((own < x0) & (a_ends[0] > 0)) | ((own > x1) & (a_ends[1] > 0)))) if own.size else 0.0
+    if inside < 0.01 and beyond >= 0.01 and 0 < x1 - x0 < 0.05 * (hi - lo):
         share = "no voxel lies" if inside == 0 else f"only {100 * inside:.2g}% of the voxels lie"
         out.append(f"{share} between the TF's first and last points; the TF may be written for other units "
                    f"(its end values hold beyond them) ({where})")

@@ -1,0 +1,33 @@
+"""review50: what the rcq command prints (false warnings, silent CI logs, coloured logs, error hints)."""
+
+import numpy as np
+
+from rcq.optics import transfer
+from rcq.scan.check import tf_warnings
+
+
+def _torus_like(n=32):
+    # iso.xml's kind of data: a density falling off linearly from a core, 0..100
+    z, y, x = np.mgrid[:n, :n, :n] / (n - 1) * 2 - 1
+    r = np.sqrt(x**2 + y**2 + z**2)
+    return np.clip(100 * (1 - r / 0.8), 0, 100).astype(np.float32)
+
+
+def test_iso_window_inside_the_data_range_gives_no_units_warning():
+    """``rcq render scenes/iso.xml`` (window TF [49.5, 50.5] on a 0..100 density) warned "only 0.31% of the
+    voxels lie between the TF's first and last points; the TF may be written for other units": the units check
+    fired on any narrow TF. Now it asks also that an end value of the TF have opacity over >= 1 % of the voxels
+    (what makes a [0, 1] TF on Hounsfield units a white block); a window or hat transparent beyond its points is
+    an iso-surface TF and gets no such warning. A [0, 1] TF ending opaque on HU data still gets it."""
+    data = _torus_like()
+    window = transfer.WindowTF(lo=49.5, hi=50.5, color=(1, 0.85, 0.6), alpha=0.9)
+    hat = transfer.LinearTF([[49, 1, 1, 1, 0], [50, 1, 1, 1, 0.9], [51, 1, 1, 1, 0]])
+    for tf in (window, hat):
+        inside = np.mean((data >= 49) & (data <= 51))
+        assert inside < 0.01  # the case the old check fired on
+        assert not any("other units" in w for w in tf_warnings(data, tf)), tf
+    # the case the check is for: a TF for data scaled to [0, 1], opaque above 1, on Hounsfield units
+    rng = np.random.default_rng(1)
+    hu = rng.uniform(-1000, 1200, (16, 16, 16))
+    unit_tf = transfer.LinearTF([[0, 0, 0, 0, 0], [0.7, 1, 0.9, 0.8, 0.3], [1.0, 1, 1, 1, 0.9]])
+    assert any("other units" in w for w in tf_warnings(hu, unit_tf))
