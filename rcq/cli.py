@@ -218,7 +218,8 @@ def _start(args) -> None:
         if mi.variant().startswith("cuda_"):  # Dr.Jit's threads run LLVM kernels; the GPU runs CUDA's
             _warn(f"-t {args.threads} has no effect on {mi.variant()}: the GPU renders, not CPU threads")
         dr.set_thread_count(args.threads)
-    progress.configure(sys.stderr.isatty() and not getattr(args, "quiet", False))
+    quiet = getattr(args, "quiet", False)
+    progress.configure(sys.stderr.isatty() and not quiet, lines=not quiet)  # a log gets plain lines
 
 
 def _say(args):

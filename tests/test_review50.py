@@ -31,3 +31,33 @@ def test_iso_window_inside_the_data_range_gives_no_units_warning():
     hu = rng.uniform(-1000, 1200, (16, 16, 16))
     unit_tf = transfer.LinearTF([[0, 0, 0, 0, 0], [0.7, 1, 0.9, 0.8, 0.3], [1.0, 1, 1, 1, 0.9]])
     assert any("other units" in w for w in tf_warnings(hu, unit_tf))
+
+
+def test_a_log_gets_plain_progress_lines(monkeypatch, capsys):
+    """``rcq study --quick > log 2>&1`` (CI): a section ran 100-150 s with no line, since only a terminal's bar
+    showed progress (before: nothing on stderr for the whole section). Now, with stderr not a terminal and no
+    ``--quiet``, the outermost bar says a plain line (no carriage return) at most every LINE_EVERY (20) s as it
+    steps; a nested bar says nothing; ``lines=False`` (``--quiet``) keeps it silent. Fake clock: 6 steps 9 s
+    apart give lines at 27 s and 54 s."""
+    from rcq.analysis import progress
+
+    now = [0.0]
+    monkeypatch.setattr(progress, "_clock", lambda: now[0])
+    try:
+        progress.configure(False, lines=True)
+        with progress.bar(None, "[3/9] reference") as b, progress.bar(4, "compare") as inner:
+            for _ in range(6):
+                now[0] += 9.0
+                b.update()
+                inner.update()
+        err = capsys.readouterr().err
+        assert err.splitlines() == ["rcq: [3/9] reference: 3 renders, 27 s", "rcq: [3/9] reference: 6 renders, 54 s"]
+        assert "\r" not in err
+        progress.configure(False, lines=False)
+        with progress.bar(6, "sweep") as b:
+            for _ in range(6):
+                now[0] += 30.0
+                b.update()
+        assert capsys.readouterr().err == ""
+    finally:
+        progress.configure(False)

@@ -6,6 +6,12 @@ test sees no bar. One bar is drawn at a time: a bar opened while another is
 open (a comparison inside the study's section) stays silent, the outer one
 counts. Lines (``progress`` callables elsewhere) go through :func:`say`,
 which keeps them from tearing a bar that is being drawn.
+
+Where there is no bar but ``configure(..., lines=True)`` (the CLI, stderr
+not a terminal, no ``--quiet``: a pipe, a CI log), the outermost bar says a
+plain line on stderr instead, at most every :data:`LINE_EVERY` seconds, as
+it steps: ``rcq: [3/9] reference: 12 renders, 40 s`` (review50: a
+``rcq study --quick`` section ran 100-150 s with no line in a CI log).
 """
 
 from __future__ import annotations
@@ -13,15 +19,22 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import time
 
 _enabled = False
+_lines = False
+LINE_EVERY = 20.0  # seconds between the plain lines said where there is no bar
+_clock = time.monotonic  # a test's fake clock replaces it
 _open = 0
 _bars: list = []  # the open bars, in the order they were opened
 
 
-def configure(enabled: bool) -> None:
-    global _enabled
+def configure(enabled: bool, lines: bool = False) -> None:
+    """``enabled``: draw bars (a terminal); ``lines``: where bars are off, say a plain progress line now and
+    then instead (a log)."""
+    global _enabled, _lines
     _enabled = bool(enabled)
+    _lines = bool(lines)
 
 
 def enabled() -> bool:
@@ -41,12 +54,23 @@ class _Bar:
         width = {"dynamic_ncols": True} if sized else {"ncols": 80, "nrows": 24}
         self._tqdm = tqdm(total=total, desc=desc, unit=unit, disable=not _enabled or _open > 0, file=sys.stderr,
                           leave=False, **width)
+        self._desc, self._unit, self._total = desc, unit, total
+        self._lines = _lines and not _enabled and _open == 0
+        self._t0 = self._last = _clock()
+        self._done = 0
         _open += 1
         _bars.append(self)
         self._closed = False
 
     def update(self, n: int = 1) -> None:
         self._tqdm.update(n)
+        self._done += n  # a disabled tqdm does not count
+        if self._lines and _clock() - self._last >= LINE_EVERY:
+            self._last = _clock()
+            done = self._done
+            of = "" if self._total is None else f"/{self._total}"
+            print(f"rcq: {self._desc}: {done}{of} {self._unit}{'' if done == 1 and not of else 's'}, "
+                  f"{self._last - self._t0:.0f} s", file=sys.stderr, flush=True)
 
     def set_postfix_str(self, text: str) -> None:
         self._tqdm.set_postfix_str(text, refresh=False)
