@@ -218,8 +218,33 @@ def _start(args) -> None:
         if mi.variant().startswith("cuda_"):  # Dr.Jit's threads run LLVM kernels; the GPU runs CUDA's
             _warn(f"-t {args.threads} has no effect on {mi.variant()}: the GPU renders, not CPU threads")
         dr.set_thread_count(args.threads)
+    if not sys.stdout.isatty():
+        _plain_mitsuba_log()
     quiet = getattr(args, "quiet", False)
     progress.configure(sys.stderr.isatty() and not quiet, lines=not quiet)  # a log gets plain lines
+
+
+def _plain_mitsuba_log() -> None:
+    """Mitsuba's StreamAppender colours its warnings (``\\x1b[31m``) on any stream that is not a file, a pipe
+    or a CI log included (review50: ``--variant llvm_ad_mono`` logged ``\\x1b[31m... WARN [HDRFilm] Monochrome
+    mode enabled``), and has no switch for it: where stdout is not a terminal, the CLI swaps it for an appender
+    that writes the same lines, plain, to stdout."""
+    import mitsuba as mi
+
+    class Plain(mi.Appender):
+        def append(self, level, text):
+            print(text, flush=True)
+
+        def log_progress(self, progress, name, formatted, eta, ptr=None):
+            pass  # Mitsuba's own progress bars (rcq draws its own)
+
+    log = mi.logger()
+    streams = [log.appender(i) for i in range(log.appender_count())]
+    streams = [a for a in streams if isinstance(a, mi.StreamAppender) and not a.logs_to_file()]
+    if streams:
+        for a in streams:
+            log.remove_appender(a)
+        log.add_appender(Plain())
 
 
 def _say(args):

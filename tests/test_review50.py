@@ -61,3 +61,19 @@ def test_a_log_gets_plain_progress_lines(monkeypatch, capsys):
         assert capsys.readouterr().err == ""
     finally:
         progress.configure(False)
+
+
+def test_mitsuba_warnings_are_plain_in_a_pipe(tmp_path):
+    """``rcq render demo --variant llvm_ad_mono -o m.png | cat`` (a CI log): Mitsuba's StreamAppender coloured
+    its warning even into the pipe (before: ``\\x1b[31m... WARN [HDRFilm] Monochrome mode enabled ...\\x1b[0m``).
+    Now the CLI swaps it, where stdout is not a terminal, for an appender that writes the same line plain."""
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-m", "rcq", "render", "demo", "-D", "res=16", "--variant", "llvm_ad_mono",
+                          "-o", str(tmp_path / "m.png")], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    said = run.stdout + run.stderr
+    assert "Monochrome mode enabled" in said, said
+    assert "\x1b[" not in said, repr(said)
+    assert (tmp_path / "m.png").exists()
