@@ -77,3 +77,24 @@ def test_mitsuba_warnings_are_plain_in_a_pipe(tmp_path):
     assert "Monochrome mode enabled" in said, said
     assert "\x1b[" not in said, repr(said)
     assert (tmp_path / "m.png").exists()
+
+
+def test_a_file_named_earlier_in_a_sweep_folder_says_to_move_it(tmp_path, capsys):
+    """``rcq sweep iso --param samples_per_voxel=1,2 -o sw`` then, with a file ``sw/earlier`` in the folder,
+    ``--param samples_per_voxel=4``: the sweep sets the first run's images aside into ``sw/earlier/`` and
+    stopped with "cannot make the output folder 'sw/earlier': a file of that name ... is in the way; give -o
+    another path" (another -o loses the folder's images). Now the error says what that folder is for and to
+    move or rename the file; nothing is moved."""
+    from rcq import cli
+    from tests.conftest import scene_path
+
+    out = tmp_path / "sw"
+    base = ["sweep", scene_path("iso.xml"), "-D", "res=16", "-o", str(out), "--param"]
+    assert cli.main(base + ["samples_per_voxel=1"]) == 0
+    (out / "earlier").write_text("mine", encoding="utf-8")
+    capsys.readouterr()
+    assert cli.main(base + ["samples_per_voxel=2"]) != 0
+    err = capsys.readouterr().err
+    assert "earlier" in err and "move or rename" in err, err
+    assert "give -o another path" not in err, err
+    assert (out / "earlier").read_text(encoding="utf-8") == "mine"

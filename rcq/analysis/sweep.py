@@ -498,6 +498,12 @@ def _tidy(out_dir: str, configs: list[dict], params, reference, progress) -> Non
                  "of --param: renamed to this order (kept where their keys match)")
     if files:
         earlier = os.path.join(out_dir, EARLIER)
+        if os.path.lexists(earlier) and not os.path.isdir(earlier):  # review50: the error said "give -o another path"
+            from rcq.errors import OptionError
+
+            raise OptionError(f"{earlier!r} is a file, not a folder: rcq sweep sets an earlier sweep's files there "
+                              f"({len(files)} in {out_dir!r} that this sweep does not make); move or rename that file "
+                              "and run the command again (nothing was moved)")
         os.makedirs(earlier, exist_ok=True)
         for m in files:
             os.replace(os.path.join(out_dir, m), os.path.join(earlier, m))
