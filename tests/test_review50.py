@@ -1,5 +1,7 @@
 """review50: what the rcq command prints (false warnings, silent CI logs, coloured logs, error hints)."""
 
+import os
+
 import numpy as np
 
 from rcq.optics import transfer
@@ -98,3 +100,27 @@ def test_a_file_named_earlier_in_a_sweep_folder_says_to_move_it(tmp_path, capsys
     assert "earlier" in err and "move or rename" in err, err
     assert "give -o another path" not in err, err
     assert (out / "earlier").read_text(encoding="utf-8") == "mine"
+
+
+def test_a_finished_sweep_in_a_read_only_folder_says_why_it_writes(tmp_path, capsys, monkeypatch):
+    """A finished ``rcq sweep iso --param samples_per_voxel=1 -o sw`` run again with ``sw`` read-only: it failed
+    at writing ``sweep.json`` ("cannot write 'sweep.json' into ...: Permission denied"), though that file was
+    unchanged. Now sweep.json is not written again when its record is the same, and a folder it cannot write in
+    is refused before anything, saying that every run writes its tables, differences and contact sheet and what
+    to do instead. (Faked by ``os.access``: the tests may run as root.)"""
+    from rcq import cli
+    from tests.conftest import scene_path
+
+    out = tmp_path / "sw"
+    argv = ["sweep", scene_path("iso.xml"), "-D", "res=16", "-o", str(out), "--param", "samples_per_voxel=1"]
+    assert cli.main(argv) == 0
+    stamp = os.stat(out / "sweep.json").st_mtime_ns
+    assert cli.main(argv) == 0
+    assert os.stat(out / "sweep.json").st_mtime_ns == stamp  # unchanged: not written again
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, m, **k: False if os.path.realpath(p) == os.path.realpath(out)
+                        else real(p, m, **k))
+    capsys.readouterr()
+    assert cli.main(argv) != 0
+    err = capsys.readouterr().err
+    assert "cannot write into" in err and "on every run" in err and "results.json as it stands" in err, err

@@ -426,6 +426,14 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
             if not fresh:
                 raise OptionError(f"sweep: {out_dir!r} holds a sweep of {held}, not of {here}; "
                                   "choose another folder or pass --fresh to replace it")
+    if os.path.isdir(out_dir):  # review50: a finished sweep rerun in a read-only folder failed at sweep.json
+        try:
+            io.refuse_unwritable(out_dir)
+        except RcqError as exc:
+            raise OptionError(f"sweep: {exc}".replace("; give -o a folder you can write to", "") + ": a sweep "
+                              "writes its tables (results.json, results.csv), differences and contact sheet on every "
+                              "run, even one whose images are all kept; copy the folder somewhere writable and run it "
+                              "there, or read its results.json as it stands") from None
     os.makedirs(out_dir, exist_ok=True)
     if lock is not None:
         lock.take(out_dir)
@@ -436,8 +444,15 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
             import shutil
 
             shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
-    with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        json.dump({"scene": here, "scene_sha256": sha}, fh)
+    record = {"scene": here, "scene_sha256": sha}
+    try:
+        with open(manifest, encoding="utf-8") as fh:
+            unchanged = json.load(fh) == record
+    except (OSError, ValueError):
+        unchanged = False
+    if not unchanged:  # the same record: not written again
+        with io.atomic_path(manifest, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(record, fh)
 
 
 #: the subfolder an earlier sweep's files (combinations this sweep has not, their tables) are moved into
