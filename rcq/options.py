@@ -94,9 +94,9 @@ OPTIONS: tuple[Option, ...] = (
            "file relative to the scene", affects=_TF),
     Option("tf_points", "string", None,
            "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing (also as "
-           "float32), colour and opacity per voxel length (or per `opacity_unit_distance`) in [0, 1] (a string "
-           "in `mi.load_dict` too, which refuses a list or an array: "
-           "`\"; \".join(\" \".join(map(str, row)) for row in points)`)",
+           "float32), colour and opacity per voxel length (or per `opacity_unit_distance`) in [0, 1]; in "
+           "`mi.load_dict`, whose parser refuses a list or a NumPy array, also a (K, 5) "
+           "`mi.TensorXf(np.array(points, dtype=np.float32))`",
            affects=_TF),
     Option("tf_lo", "float", None, "lower end of a `window` TF's window (at most `tf_hi`)", affects=_TF,
            traverse=True),
@@ -222,12 +222,31 @@ def _fail(name: str, what: str, value) -> OptionError:
     return OptionError(f"raycast: '{name}' must be {what} (got {value!r})")
 
 
+def _points_text(value) -> str:
+    """``tf_points`` given as rows of 5 numbers (an ``mi.TensorXf`` of shape (K, 5), as ``mi.load_dict``
+    passes one; from Python also a NumPy array or a list of rows) as its string form, each number written
+    exactly (``repr``). Mitsuba's dict parser refuses a list or a NumPy array before the plugin sees it."""
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.ndim != 2 or arr.shape[1] != 5 or arr.shape[0] < 1:
+        shape = "" if arr is None else f" of shape {arr.shape}"
+        raise OptionError(
+            f"raycast: 'tf_points' must be a string \"v r g b a; ...\" or rows of 5 numbers (value r g b alpha) "
+            f"of shape (K, 5): in mi.load_dict an mi.TensorXf(np.array(points, dtype=np.float32)) or the "
+            f"string (got {type(value).__name__}{shape}: {value!r})")
+    return "; ".join(" ".join(repr(float(x)) for x in row) for row in arr)
+
+
 def coerce(opt: Option, value):
     """One option's value as its declared type, checked against its choices or range."""
     name = opt.name
     if opt.type == "string":
         if name == "tf" and (value is None or isinstance(value, transfer.TF_CLASSES)):
             return "none" if value is None else value  # from Python: a transfer-function object or None
+        if name == "tf_points" and not isinstance(value, str):
+            return _points_text(value)
         if not isinstance(value, str):
             raise _fail(name, "a string", value)
         if opt.choices and value not in opt.choices:

@@ -1,0 +1,61 @@
+"""Review 51: raycast's options as Python users write them in ``mi.load_dict`` and scripts."""
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.errors import OptionError
+
+T = mi.ScalarTransform4f
+PTS = [[0.0, 0.0, 0.0, 0.0, 0.0], [0.3, 1.0, 0.6, 0.2, 0.1], [1.0, 1.0, 1.0, 1.0, 0.9]]
+PTS_TEXT = "0 0 0 0 0; 0.3 1 0.6 0.2 0.1; 1 1 1 1 0.9"
+
+
+def _blob(n=16):
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, n)] * 3, indexing="ij")
+    return np.exp(-2 * (x * x + y * y + z * z)).astype(np.float32)[..., None]
+
+
+def _scene(integrator, origin=(0.0, 0.0, 4.0), *, near_clip=None, res=16):
+    """A Gaussian blob in a cube on the grid's box [-1, 1]^3, a constant sky of 1, a camera at ``origin``
+    looking at the centre; the sensor names no medium."""
+    med = {"type": "heterogeneous", "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_blob()),
+                                                "to_world": T().translate([-1, -1, -1]).scale(2)},
+           "scale": 3.0, "albedo": 0.0}
+    sensor = {"type": "perspective", "fov": 40,
+              "to_world": T().look_at(origin=list(origin), target=[0, 0, 0], up=[0, 1, 0]),
+              "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}}
+    if near_clip is not None:
+        sensor["near_clip"] = near_clip
+    return mi.load_dict({"type": "scene", "integrator": integrator, "med": med,
+                         "env": {"type": "constant", "radiance": 1.0},
+                         "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "med"}},
+                         "sensor": sensor})
+
+
+def _render(scene, spp=1):
+    return np.array(mi.render(scene, spp=spp, seed=1), dtype=np.float64)
+
+
+def test_tf_points_as_a_tensor_in_load_dict_is_taken_as_its_string_form():
+    """A user builds a linear TF's points as a NumPy (3, 5) array and writes ``"tf_points": pts`` in
+    ``mi.load_dict``. Mitsuba's dict parser refuses a list or an ndarray itself ("could not assign an object
+    of type 'ndarray' to key 'tf_points'", "Did you mean to cast this value into a Dr.Jit array"), so the user
+    casts it, ``mi.TensorXf(pts)``. Before: raycast refused that with "'tf_points' must be a string".
+    Now a (K, 5) TensorXf (and, from Python, an ndarray or list of rows) is the same TF as the string form:
+    the image equals the string form's exactly; a wrong shape names the accepted forms."""
+    tensor = mi.TensorXf(np.array(PTS, dtype=np.float32))
+    img_t = _render(_scene({"type": "raycast", "tf": "linear", "tf_points": tensor}))
+    img_s = _render(_scene({"type": "raycast", "tf": "linear", "tf_points": PTS_TEXT}))
+    assert img_s.std() > 1e-3  # the TF draws something
+    assert np.abs(img_t - img_s).max() < 1e-6
+    rc = mi.load_dict({"type": "raycast", "tf": "linear", "tf_points": PTS_TEXT})
+    rc.set_options(tf_points=np.array(PTS))
+    assert np.allclose(rc.options.tf.points, PTS)
+    with pytest.raises(Exception, match=r"tf_points.*\(K, 5\).*TensorXf") as e:
+        mi.load_dict({"type": "raycast", "tf": "linear", "tf_points": mi.TensorXf(np.zeros(10, np.float32))})
+    assert "shape (10,)" in str(e.value)
+    with pytest.raises(OptionError, match=r"tf_points.*\(K, 5\)"):
+        rc.set_options(tf_points=[[0, 1, 2]])
+    with pytest.raises(OptionError, match=r"strictly increasing"):  # the checks of the string form
+        rc.set_options(tf_points=np.array(PTS)[::-1])
