@@ -247,6 +247,15 @@ def coerce(opt: Option, value):
             return "none" if value is None else value  # from Python: a transfer-function object or None
         if name == "tf_points" and not isinstance(value, str):
             return _points_text(value)
+        if name == "volume_tf" and isinstance(value, dict):  # from Python (set_options, RaycastOptions)
+            try:
+                return json.dumps(value)
+            except (TypeError, ValueError):
+                raise _fail(name, "a JSON object from shape ids to TF options (strings and numbers)",
+                            value) from None
+        if name == "volume_tf" and not isinstance(value, str):
+            raise _fail(name, "a JSON string, json.dumps({\"<shape id>\": {\"tf\": ..., ...}}) (mi.load_dict reads "
+                        "a dict as a nested plugin: \"missing 'type' attribute\")", value)
         if not isinstance(value, str):
             raise _fail(name, "a string", value)
         if opt.choices and value not in opt.choices:

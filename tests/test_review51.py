@@ -59,3 +59,21 @@ def test_tf_points_as_a_tensor_in_load_dict_is_taken_as_its_string_form():
         rc.set_options(tf_points=[[0, 1, 2]])
     with pytest.raises(OptionError, match=r"strictly increasing"):  # the checks of the string form
         rc.set_options(tf_points=np.array(PTS)[::-1])
+
+
+def test_volume_tf_as_a_dict_from_python_is_taken_as_its_json():
+    """A user writes ``volume_tf`` as a Python dict. In ``mi.load_dict`` Mitsuba's parser reads the dict as a
+    nested plugin and stops with "[volume_tf] missing 'type' attribute" before raycast sees it (the README's
+    option table says to write ``json.dumps({...})``). Through ``set_options`` (and ``RaycastOptions``) the
+    dict does reach rcq: before, "'volume_tf' must be a string"; now the dict is taken as its JSON (the same
+    overrides as the string form), and another non-string names the JSON form."""
+    import json
+    table = {"box": {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.8}}
+    rc = mi.load_dict({"type": "raycast", "volume_tf": json.dumps(table)})
+    rc2 = mi.load_dict({"type": "raycast"})
+    rc2.set_options(volume_tf=table)
+    assert rc2.options.volume_overrides() == rc.options.volume_overrides() == table
+    with pytest.raises(OptionError, match=r"volume_tf.*JSON string.*json\.dumps"):
+        rc2.set_options(volume_tf=[("box", "none")])
+    with pytest.raises(Exception, match="missing 'type' attribute"):  # Mitsuba's own refusal, documented
+        mi.load_dict({"type": "raycast", "volume_tf": table})
