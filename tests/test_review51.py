@@ -77,3 +77,31 @@ def test_volume_tf_as_a_dict_from_python_is_taken_as_its_json():
         rc2.set_options(volume_tf=[("box", "none")])
     with pytest.raises(Exception, match="missing 'type' attribute"):  # Mitsuba's own refusal, documented
         mi.load_dict({"type": "raycast", "volume_tf": table})
+
+
+def test_readme_gradients_say_a_homogeneous_sigma_t_is_refused():
+    """A user enables a gradient on a ``homogeneous`` medium's ``med.sigma_t.value.value`` and calls
+    ``dr.backward``: refused (OptionError "gradients of a homogeneous medium's sigma_t are not supported",
+    the cause of Dr.Jit's RuntimeError). Before: the README's "Gradients" section did not say so (its table
+    lists grid data only). Now it names the key, the error and the fix (a one-voxel gridvolume)."""
+    import pathlib
+
+    import drjit as dr
+    readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("### Gradients", 1)[1].split("\n## ", 1)[0]
+    assert "sigma_t.value.value" in section and "one-voxel `gridvolume`" in section
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "raycast"},
+                          "med": {"type": "homogeneous", "sigma_t": 1.0, "albedo": 0.0},
+                          "env": {"type": "constant", "radiance": 1.0},
+                          "box": {"type": "cube", "bsdf": {"type": "null"},
+                                  "interior": {"type": "ref", "id": "med"}},
+                          "sensor": {"type": "perspective", "fov": 40,
+                                     "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0]),
+                                     "film": {"type": "hdrfilm", "width": 8, "height": 8}}})
+    params = mi.traverse(scene)
+    dr.enable_grad(params["med.sigma_t.value.value"])
+    params.update()
+    with pytest.raises(Exception) as e:
+        dr.backward(dr.mean(mi.render(scene, params=params, spp=1)))
+    err = e.value if isinstance(e.value, OptionError) else e.value.__cause__
+    assert isinstance(err, OptionError) and "homogeneous medium's sigma_t" in str(err)
