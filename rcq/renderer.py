@@ -51,6 +51,7 @@ from rcq.march.extent import (
     medium_intervals,
     point_inside_shape,
     sensor_position,
+    sensor_ray_origins,
     shape_is_grid_box,
     transition_table,
 )
@@ -1029,14 +1030,17 @@ class VolumeRenderer:
         p = sensor_position(sensor)
         if p is None:
             return
+        origins = sensor_ray_origins(sensor)
         for g in self._grids:
             if sensor_medium is not None and sensor_medium.ptr == g.medium.ptr:
                 continue
             for sh in g.shapes:
                 box = g.to_local if (self._box_path and len(self._grids) == 1) else None
-                if point_inside_shape(scene, sh, p, box):
-                    warnings.warn("raycast: " + camera_outside_medium_message(sensor, g.medium, sh), stacklevel=5)
-                    return
+                for i, q in enumerate(origins):  # the camera, then its rays' origins (a near_clip moves them)
+                    if point_inside_shape(scene, sh, q, box):
+                        warnings.warn("raycast: " + camera_outside_medium_message(sensor, g.medium, sh, i > 0),
+                                      stacklevel=5)
+                        return
         if sensor_medium is not None and sensor_medium.is_homogeneous():
             # the sensor's homogeneous medium with the camera outside its shapes: volpath's medium is unbounded
             # (Medium::intersect_aabb), so it attenuates from the camera on and absorbs every ray that meets no

@@ -105,3 +105,29 @@ def test_readme_gradients_say_a_homogeneous_sigma_t_is_refused():
         dr.backward(dr.mean(mi.render(scene, params=params, spp=1)))
     err = e.value if isinstance(e.value, OptionError) else e.value.__cause__
     assert isinstance(err, OptionError) and "homogeneous medium's sigma_t" in str(err)
+
+
+def test_a_near_clip_that_starts_the_rays_inside_the_cube_is_warned_of():
+    """A user's camera is at z=4, outside a fog cube on [-1, 1]^3, with ``near_clip=3.5`` (the sensor names no
+    medium): the rays start on the near plane, inside the cube, outside every medium (volpath's rule), leave
+    it into its exterior and see none of the fog: raycast 1.0 and volpath 1.0 (image means, 4 spp; 0.719
+    and 0.719 with the default near_clip). Before: no warning (review44's warning tested the camera's
+    position only). Now raycast warns, naming the sensor, the shape, the near_clip and the fix; rcq compare's
+    "sees no medium" message says it too. The default near_clip gives no warning."""
+    import warnings
+
+    from rcq.analysis.compare import camera_outside_medium
+    with pytest.warns(UserWarning) as rec:
+        rc = _render(_scene({"type": "raycast"}, near_clip=3.5))
+    said = [str(w.message) for w in rec if "near_clip" in str(w.message)]
+    assert said and "sensor 'sensor'" in said[0] and "'box'" in said[0] and "near_clip=3.5" in said[0], said
+    scene = _scene({"type": "volpath", "max_depth": 1}, near_clip=3.5)
+    vp = _render(scene)
+    assert np.allclose(vp, 1.0) and np.abs(rc - vp).max() < 1e-6
+    probe = mi.load_dict({"type": "raycast"})
+    msg = camera_outside_medium(scene, probe.renderer.grids(scene))
+    assert msg and "near_clip=3.5" in msg
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*(inside|near_clip).*")
+        img = _render(_scene({"type": "raycast"}))
+    assert 0.6 < img.mean() < 0.8

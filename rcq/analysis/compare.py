@@ -203,18 +203,17 @@ def _camera_rays(scene, sub: int | None = None):
 def camera_outside_medium(scene, grids) -> str | None:
     """:func:`rcq.march.extent.camera_outside_medium_message` where the first sensor is inside a volume's
     shape whose medium it does not name (it then sees none of it, in volpath and in raycast), else None."""
-    from rcq.march.extent import camera_outside_medium_message, point_inside_shape, sensor_position
+    from rcq.march.extent import camera_outside_medium_message, point_inside_shape, sensor_ray_origins
 
     sensor = scene.sensors()[0]
-    p, own = sensor_position(sensor), sensor.get_medium()
-    if p is None:
-        return None
+    origins, own = sensor_ray_origins(sensor), sensor.get_medium()
     for g in grids:
         if own is not None and own.ptr == g.medium.ptr:
             continue
         for sh in g.shapes:
-            if point_inside_shape(scene, sh, p):
-                return camera_outside_medium_message(sensor, g.medium, sh)
+            for i, q in enumerate(origins):  # the camera, then its rays' origins (a near_clip moves them)
+                if point_inside_shape(scene, sh, q):
+                    return camera_outside_medium_message(sensor, g.medium, sh, i > 0)
     return None
 
 

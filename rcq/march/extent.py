@@ -233,6 +233,28 @@ def sensor_position(sensor):
         return None
 
 
+def sensor_ray_origins(sensor) -> list:
+    """The world points a sensor's camera rays start from, to test against the media's shapes: its position
+    (:func:`sensor_position`), then the origins of its rays through the film's centre and four corners where
+    they lie elsewhere (a ``near_clip`` moves a perspective camera's origins onto its near plane, an
+    orthographic camera's spread over its film). Empty for sensors without a position."""
+    p = sensor_position(sensor)
+    if p is None:
+        return []
+    out = [p]
+    try:
+        u = [0.5, 0.0, 1.0, 0.0, 1.0]
+        v = [0.5, 0.0, 0.0, 1.0, 1.0]
+        ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
+        o = np.array([np.asarray(ray.o.x), np.asarray(ray.o.y), np.asarray(ray.o.z)], dtype=np.float64).T
+    except Exception:  # noqa: BLE001 - a sensor plugin that samples no rays this way: its position only
+        return out
+    for q in o.reshape(-1, 3):
+        if np.all(np.isfinite(q)) and not any(np.allclose(q, r, rtol=0.0, atol=1e-6) for r in out):
+            out.append(q)
+    return out
+
+
 def point_inside_shape(scene, shape, p, box_to_local: np.ndarray | None = None) -> bool:
     """Whether the world point ``p`` lies inside the closed ``shape``: by the box when ``box_to_local`` (the
     grid's box, which the shape is) is given, else by the first crossing of this shape along a ray from
@@ -255,8 +277,22 @@ def point_inside_shape(scene, shape, p, box_to_local: np.ndarray | None = None) 
     return False
 
 
-def camera_outside_medium_message(sensor, medium, shape) -> str:
-    """The warning for a sensor inside a medium's shape that does not name that medium as its own."""
+def camera_outside_medium_message(sensor, medium, shape, origin_only: bool = False) -> str:
+    """The warning for a sensor inside a medium's shape that does not name that medium as its own;
+    ``origin_only``: the camera is outside the shape but some of its rays start inside it (its
+    ``near_clip`` puts their origins there, or an orthographic film reaches into it)."""
+    if origin_only:
+        near = getattr(sensor, "near_clip", None)
+        try:
+            clip = f"near_clip={float(near()):g}" if near is not None else "its film"
+        except Exception:  # noqa: BLE001
+            clip = "its film"
+        sid = sensor.id() or "the sensor"
+        return (f"sensor {sid!r} is outside shape {shape.id() or '(no id)'!r}, but {clip} starts some of its "
+                f"rays inside it: they start outside every medium (the sensor names none of "
+                f"{(medium.id() if medium is not None else '') or '(no id)'!r}), as volpath's do, and see none "
+                f"of this medium (they leave the shape into its exterior; volpath shows nothing there either); "
+                f"lower near_clip so that the rays start before the shape")
     sid = sensor.id() or "the sensor"
     mid = medium.id() if medium is not None else ""
     ref = (f'<ref id="{mid}" name="medium"/> to the sensor (Python: "medium": {{"type": "ref", "id": "{mid}"}}; '
