@@ -239,6 +239,17 @@ def _points_text(value) -> str:
     return "; ".join(" ".join(repr(float(x)) for x in row) for row in arr)
 
 
+def _one_number(value) -> float | None:
+    """``value`` as one float where it holds exactly one number (``mi.Float(0.5)``, a 1-entry array), else None."""
+    if isinstance(value, (str, bytes)):
+        return None
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    return float(arr.ravel()[0]) if arr.size == 1 else None
+
+
 def coerce(opt: Option, value):
     """One option's value as its declared type, checked against its choices or range."""
     name = opt.name
@@ -273,9 +284,9 @@ def coerce(opt: Option, value):
         elif isinstance(value, (int, float)):
             parts = [value]
         else:
-            try:
-                parts = list(value)  # a sequence, a NumPy array or a Mitsuba colour
-            except TypeError:
+            try:  # a sequence, a NumPy array or a Mitsuba colour (mi.Color3f: 3 x 1 entries)
+                parts = np.asarray(value, dtype=np.float64).ravel().tolist()
+            except (TypeError, ValueError):
                 raise _fail(name, "one or three numbers", value) from None
         try:
             rgb = [float(x) for x in parts]
@@ -294,7 +305,9 @@ def coerce(opt: Option, value):
     try:
         x = float(value)
     except (TypeError, ValueError):
-        raise _fail(name, "an integer" if opt.type == "integer" else "a number", value) from None
+        x = _one_number(value)  # a Dr.Jit value of one entry (mi.Float(0.5), as load_dict passes one through)
+        if x is None:
+            raise _fail(name, "an integer" if opt.type == "integer" else "a number", value) from None
     if not math.isfinite(x):
         raise _fail(name, "finite", value)
     if opt.type == "integer" and x != int(x):

@@ -131,3 +131,21 @@ def test_a_near_clip_that_starts_the_rays_inside_the_cube_is_warned_of():
         warnings.filterwarnings("error", message=".*(inside|near_clip).*")
         img = _render(_scene({"type": "raycast"}))
     assert 0.6 < img.mean() < 0.8
+
+
+def test_jit_colours_and_floats_in_load_dict_are_taken_as_numbers():
+    """A script writes ``"tf_color": mi.Color3f(1, 0, 0)`` and ``"tf_lo": mi.Float(0.1)`` in ``mi.load_dict``
+    (the JIT types of the variant, as elsewhere in the script). Mitsuba passes them through as objects of one
+    entry. Before: "'tf_color' must be one or three numbers (got [[1, 0, 0]])" and "'tf_lo' must be a number
+    (got [0.1])", while ``mi.ScalarColor3f``, lists and NumPy arrays were accepted. Now they are the same
+    numbers (tf_lo 0.1 as float32, as a NumPy float32 gives); values of several entries are still refused."""
+    base = {"type": "raycast", "tf": "window", "tf_lo": 0.1, "tf_hi": 0.9}
+    rc = mi.load_dict({**base, "tf_color": mi.Color3f(1, 0, 0), "tf_lo": mi.Float(0.1)})
+    assert rc.options.tf_color == (1.0, 0.0, 0.0)
+    assert rc.options.tf_lo == float(np.float32(0.1))
+    with pytest.raises(Exception, match=r"'tf_color' must be one or three (finite )?numbers"):
+        mi.load_dict({**base, "tf_color": mi.Color3f([1, 0], [0, 0], [0, 1])})
+    with pytest.raises(Exception, match=r"'tf_lo' must be a number"):
+        mi.load_dict({**base, "tf_lo": mi.Float([0.1, 0.2])})
+    with pytest.raises(OptionError, match=r"'tf_lo' must be a number"):
+        rc.set_options(tf_lo="low")
