@@ -149,3 +149,21 @@ def test_jit_colours_and_floats_in_load_dict_are_taken_as_numbers():
         mi.load_dict({**base, "tf_lo": mi.Float([0.1, 0.2])})
     with pytest.raises(OptionError, match=r"'tf_lo' must be a number"):
         rc.set_options(tf_lo="low")
+
+
+def test_readme_says_how_to_give_a_tf_object():
+    """A user puts an ``rcq.optics.transfer.LinearTF`` object as ``"tf"`` in ``mi.load_dict``: Mitsuba's
+    parser refuses it ("could not assign an object of type 'rcq.optics.transfer.LinearTF' to key 'tf'"),
+    and the README did not say how to give one. Now its Python example names ``set_options(tf=obj)``, which
+    takes it (checked here)."""
+    import pathlib
+
+    from rcq.optics import transfer
+    readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert "set_options(tf=obj)" in readme
+    tf = transfer.LinearTF(np.array(PTS))
+    with pytest.raises(Exception, match="could not assign an object"):
+        mi.load_dict({"type": "raycast", "tf": tf})
+    rc = mi.load_dict({"type": "raycast"})
+    rc.set_options(tf=tf)
+    assert np.allclose(rc.options.tf.points, PTS)
