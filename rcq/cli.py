@@ -233,7 +233,10 @@ def _plain_mitsuba_log() -> None:
 
     class Plain(mi.Appender):
         def append(self, level, text):
-            print(text, flush=True)
+            try:
+                print(text, flush=True)
+            except (OSError, ValueError):  # a closed pipe (| head) or stream: the line is lost, not the run (an
+                pass  # exception here left Mitsuba's call that logged: 'failed to instantiate film plugin')
 
         def log_progress(self, progress, name, formatted, eta, ptr=None):
             pass  # Mitsuba's own progress bars (rcq draws its own)
