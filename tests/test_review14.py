@@ -498,7 +498,8 @@ def test_a_nifti_with_a_broken_sform_is_placed_by_itk_as_before(tmp_path):
     """A NIfTI whose sform holds a NaN (a converter's bug; its qform is sound: 2 x 3 x 4 mm): ITK places it
     by the qform, and so did rcq, until nibabel's affine placed NIfTI files: "voxel spacing must be positive
     (got [nan, 3.0, 4.0])". Now an affine nibabel cannot make finite leaves ITK's geometry, and nibabel's
-    warnings about it stay quiet."""
+    warnings about it stay quiet. Since review49 a non-finite placement is refused (ITK's directions hold the
+    NaN: [[nan, nan, nan], ...]), so the qform places it, with a warning naming the sform."""
     import struct
     import warnings
 
@@ -511,10 +512,14 @@ def test_a_nifti_with_a_broken_sform_is_placed_by_itk_as_before(tmp_path):
     raw = bytearray(path.read_bytes())
     raw[280:296] = struct.pack("<4f", float("nan"), 0, 0, 0)  # srow_x
     path.write_bytes(bytes(raw))
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         scan = read_scan(str(path))
+    said = [str(w.message) for w in caught]
+    assert len(said) == 1 and "sform" in said[0] and "qform" in said[0], said  # nibabel's own stay quiet
     np.testing.assert_allclose(scan.spacing, [2, 3, 4])
+    assert np.all(np.isfinite(scan.direction)) and np.all(np.isfinite(scan.origin)), (scan.direction, scan.origin)
+    np.testing.assert_allclose(np.abs(np.linalg.det(scan.direction)), 1.0, atol=1e-6)
 
 
 def test_a_file_where_the_output_folder_should_be_is_refused_before_rendering(tmp_path, capsys, monkeypatch):

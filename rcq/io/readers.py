@@ -260,7 +260,21 @@ def _nifti_affine(path: str):
                       "(nibabel: img.header.set_zooms(...)) or save the volume as .npy and give --spacing",
                       stacklevel=3)
     if not np.all(np.isfinite(affine)):
-        return None
+        # a converter's NaN in the sform: ITK's directions hold it too (rcq refuses a non-finite placement), so
+        # the qform places it where it is finite (NIfTI's method 2; with qform_code 0 the same numbers give
+        # method 1's pixdim scaling), said in a warning
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                qform = np.asarray(img.header.get_qform(), dtype=np.float64)
+        except Exception:  # noqa: BLE001 (ITK's reading stands)
+            return None
+        if not np.all(np.isfinite(qform)) or abs(np.linalg.det(qform[:3, :3])) == 0.0:
+            return None
+        warnings.warn(f"scan {path!r}: its sform holds numbers that are not finite ({affine[:3].tolist()}): placed "
+                      "by its qform instead; correct the file's sform (nibabel: img.set_sform(...)) if that is "
+                      "not the scan's placement", stacklevel=3)
+        affine = qform
     # in millimetres, as ITK reads them (nibabel's affine is in the header's units: metres, microns)
     affine[:3, :] *= {"meter": 1000.0, "micron": 1e-3}.get(unit, 1.0)
     return affine
@@ -1831,12 +1845,22 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             slab = legacy_slab(path)
             img = img if slab is None else sitk.JoinSeries([img], *slab)
         fmt = next(e for e in SITK_EXTENSIONS + (".vtk",) if low.endswith(e)).lstrip(".")
+        # ITK takes the qform where the sform's code is not 'scanner' (aligned, Talairach, MNI) and both are set;
+        # nibabel, FSL and SPM take the sform: the affine the README and the Scan promise
+        affine = _nifti_affine(path) if low.endswith(NIFTI_EXTENSIONS) else None
         if fast is None:
+            if affine is not None and not (np.all(np.isfinite(img.GetDirection()))
+                                           and np.all(np.isfinite(img.GetOrigin()))):
+                # a NaN in the sform reaches ITK's directions; the affine below places the scan
+                img.SetDirection(np.eye(img.GetDimension()).ravel().tolist())
+                img.SetOrigin([0.0] * img.GetDimension())
             scan = _from_sitk(img, path, fmt, volume)
         else:
             nd = reader.GetDimension()  # 4: one volume of a time series, placed as ITK's img[:, :, :, k] places it
             d = np.array(reader.GetDirection(), dtype=np.float64).reshape(nd, nd)
             at = np.array(reader.GetOrigin(), dtype=np.float64)
+            if affine is not None and not (np.all(np.isfinite(d)) and np.all(np.isfinite(at))):
+                d, at = np.eye(nd), np.zeros(nd)  # as above: the affine places it
             if nd == 4:
                 at = at + d[:, 3] * reader.GetSpacing()[3] * _volume_index(path, reader.GetSize()[3], volume, ())
             scan = Scan(data=fast[0], spacing=np.array(reader.GetSpacing()[:3]), source=path, format=fmt,
@@ -1845,9 +1869,6 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         if low.endswith((".nrrd", ".nhdr")):
             scan = _nrrd_in_mm(scan, path)
         if low.endswith(NIFTI_EXTENSIONS):
-            # ITK takes the qform where the sform's code is not 'scanner' (aligned, Talairach, MNI) and both
-            # are set; nibabel, FSL and SPM take the sform: the affine the README and the Scan promise
-            affine = _nifti_affine(path)
             if affine is not None:
                 scan = _with_affine(scan, affine)
             _warn_nifti_nonfinite(path, scan.data, None if fast is None else fast[1])
