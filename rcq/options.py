@@ -95,7 +95,8 @@ OPTIONS: tuple[Option, ...] = (
     Option("tf_points", "string", None,
            "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing (also as "
            "float32), colour and opacity per voxel length (or per `opacity_unit_distance`) in [0, 1]; in "
-           "`mi.load_dict`, whose parser refuses a list or a NumPy array, also a (K, 5) "
+           "`mi.load_dict`, whose parser refuses a list or a NumPy array, the string "
+           "`\"; \".join(\" \".join(map(str, row)) for row in points)` or a (K, 5) "
            "`mi.TensorXf(np.array(points, dtype=np.float32))`",
            affects=_TF),
     Option("tf_lo", "float", None, "lower end of a `window` TF's window (at most `tf_hi`)", affects=_TF,

@@ -87,7 +87,7 @@ def test_readme_gradients_say_a_homogeneous_sigma_t_is_refused():
     import pathlib
 
     import drjit as dr
-    readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
     section = readme.split("### Gradients", 1)[1].split("\n## ", 1)[0]
     assert "sigma_t.value.value" in section and "one-voxel `gridvolume`" in section
     scene = mi.load_dict({"type": "scene", "integrator": {"type": "raycast"},
@@ -159,7 +159,7 @@ def test_readme_says_how_to_give_a_tf_object():
     import pathlib
 
     from rcq.optics import transfer
-    readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
     assert "set_options(tf=obj)" in readme
     tf = transfer.LinearTF(np.array(PTS))
     with pytest.raises(Exception, match="could not assign an object"):
