@@ -114,7 +114,10 @@ def test_the_contact_sheet_of_very_many_values_shows_an_evenly_spaced_choice(tmp
             result.records.append({"config": {"f": f, "order": o}, "seconds": 0.01})
             images[(f, o)] = rng.uniform(0, 1, (6, 6, 3)).astype(np.float32)
     plots.contact_sheet(result, images, str(tmp_path / "sheet.png"))
-    assert drawn["axes"] == 16 * 2 * 8  # before: 40 * 2 * 10
+    # the cells drawn, by their titles (one picture of the sheet since session 13, not an axes per cell):
+    # 16 x 8 images and their differences to the value before, none for the first value (before: 40 x 10)
+    assert sum(t.startswith("f=") for t in drawn["texts"]) == 16 * 8
+    assert sum(t.startswith("vs ") for t in drawn["texts"]) == 15 * 8
     assert drawn["overflow"] == []
     text = " ".join(drawn["texts"]).replace("\n", " ")
     assert "16 of the 40 values of f" in text and "8 of the 10 combinations of order" in text

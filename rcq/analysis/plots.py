@@ -52,7 +52,8 @@ def _save(fig, path, dpi: int = 100) -> None:
     """Lay out, write atomically as PNG, and close."""
     from rcq.io import images as io
 
-    fig.tight_layout()
+    if not getattr(fig, "rcq_fixed_layout", False):
+        fig.tight_layout()
     with io.atomic_path(path, ".png") as tmp:
         fig.savefig(tmp, dpi=dpi, format="png")
     _plt().close(fig)
@@ -116,14 +117,60 @@ def sheet_cells(params) -> tuple[list, list]:
     return _spread(list(params[0][1]), SHEET_COLUMNS), _spread(rows, SHEET_ROWS)
 
 
+#: a contact sheet's geometry in pixels at its 90 dpi: a cell's picture (square), the gap around it, one title
+#: line (8 pt), the colour bar's band at the right
+SHEET_DPI, SHEET_CELL, SHEET_GAP, SHEET_LINE, SHEET_BAR = 90, 224, 12, 12, 84
+
+
+def _pixels(rgba):
+    """An artist drawing the RGBA uint8 picture ``rgba``, as large as the canvas, pixel for pixel
+    (``RendererBase.draw_image``, whose rows go bottom up): ``figimage`` resamples and masks a sheet-sized
+    picture on its way there (about 15 s for 17 Mpx on a 2-core machine)."""
+    from matplotlib.artist import Artist
+
+    class Pixels(Artist):
+        def __init__(self):
+            super().__init__()
+            self.rgba = np.ascontiguousarray(rgba[::-1])
+
+        def draw(self, renderer):
+            gc = renderer.new_gc()
+            renderer.draw_image(gc, 0, 0, self.rgba)
+            gc.restore()
+
+    return Pixels()
+
+
+def _fit_cell(pic, size: int) -> np.ndarray:
+    """``pic`` (H, W, 3 uint8) resampled so that its longer side is ``size`` (nearest neighbour: a small image
+    shows its pixels as blocks)."""
+    h, w = pic.shape[:2]
+    H, W = max(1, min(size, round(h * size / max(h, w)))), max(1, min(size, round(w * size / max(h, w))))
+    rows = np.minimum((np.arange(H) + 0.5) * h / H, h - 1).astype(np.intp)
+    cols = np.minimum((np.arange(W) + 0.5) * w / W, w - 1).astype(np.intp)
+    return pic[rows][:, cols, :3]
+
+
+def _magma8(d) -> np.ndarray:
+    """A difference map in 1/255 (H, W) as RGB uint8 in magma from 0 to 8 (above 8: the top colour); a map
+    that :func:`diff_thumbnail` coloured already (H, W, 3 uint8) as it is."""
+    d = np.asarray(d)
+    if d.ndim == 3:
+        return d[..., :3].astype(np.uint8)
+    return _plt().get_cmap("magma")(np.clip(d.astype(np.float64) / 8.0, 0.0, 1.0), bytes=True)[..., :3]
+
+
 def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) -> None:
     """All images of a sweep: columns = first parameter, rows = the others.
 
-    Beneath each row of images, its differences to the previous column
-    (scaled x32, so that 1/255 shows as 1/8 of white). ``images[values]``: a
-    linear image or its :func:`thumbnail`; ``diffs[values]``: the difference
-    to the previous column as a :func:`diff_thumbnail` (None where the sizes
-    differ); without ``diffs``, computed from ``images`` (then linear).
+    Beneath each row of images, its differences to the previous value swept (scaled x32, so that 1/255 shows
+    as 1/8 of white; one colour bar for all). ``images[values]``: a linear image or its :func:`thumbnail`;
+    ``diffs[values]``: the difference to the previous value as a :func:`diff_thumbnail` (None where the
+    sizes differ); without ``diffs``, computed from ``images`` (then linear).
+
+    The pictures are put together into one image (each fitted to a cell, drawn pixel for pixel with
+    ``figimage``), with the titles as text over it: a sheet of 16 x 8 cells drew 256 matplotlib axes and 120
+    colour bars and took about 30 s on a 2-core machine; one image and one colour bar take about a second.
     """
     from rcq.io import images as io
 
@@ -142,51 +189,75 @@ def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) ->
                 diffs[(fv,) + tuple(rest)] = None if a.shape != b.shape else \
                     diff_thumbnail(np.abs(io.colour(a).astype(np.float64) - io.colour(b)))
         images = {k: thumbnail(v) for k, v in images.items()}
-    ncol, nrow = len(first_vals), 2 * len(rows)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(2.6 * ncol, 2.6 * nrow), squeeze=False)
-    for ri, rest in enumerate(rows):
-        for ci, fv in enumerate(first_vals):
+    # Each cell: (title, picture or None), an image row above its difference row.
+    cells = []
+    for rest in rows:
+        top, below = [], []
+        for fv in first_vals:
             values = (fv,) + tuple(rest)
             rec = by_values[values]
-            ax = axes[2 * ri, ci]
             pic = images[values]
-            ax.imshow(pic if pic.dtype == np.uint8 else thumbnail(pic))
             label = f"{first_name}={fv}"
             if rest:
                 label += "\n" + ", ".join(f"{n}={v}" for (n, _), v in zip(others, rest, strict=True))
             when = " (earlier run)" if rec.get("kept") else ""  # a resumed sweep's kept image: its time then
-            ax.set_title(_wrap(f"{label}\n{rec['seconds']:.3f} s{when}", 26), fontsize=8)
-            dax = axes[2 * ri + 1, ci]
-            first = fv == all_first[0]
-            before = None if first else all_first[list(all_first).index(fv) - 1]  # the previous value swept
-            d = None if first else diffs.get(values)
-            if not first and d is None:  # a swept film size
-                dax.set_title(f"vs {before}: other size", fontsize=8)
-            elif d is not None:
-                im = dax.imshow(d, cmap="magma", vmin=0, vmax=8)
-                if d.ndim == 3:  # a coloured thumbnail (diff_thumbnail): the bar of the colours it was made with
-                    from matplotlib.cm import ScalarMappable
-                    from matplotlib.colors import Normalize
-
-                    im = ScalarMappable(Normalize(0, 8), "magma")
-                cb = fig.colorbar(im, ax=dax, fraction=0.046, pad=0.03)
-                cb.ax.tick_params(labelsize=7)
-                cb.set_label("|diff| (1/255)", fontsize=7)
-                peak = rec["max_abs_diff"] * 255 if "max_abs_diff" in rec else d.max()  # the full image's largest
-                dax.set_title(f"vs {before}: max {peak:.3g}/255", fontsize=8)
-            for a in (ax, dax):
-                a.set_xticks([])
-                a.set_yticks([])
-            if first:
-                dax.axis("off")
+            top.append((_wrap(f"{label}\n{rec['seconds']:.3f} s{when}", 26),
+                        _fit_cell(pic if pic.dtype == np.uint8 else thumbnail(pic), SHEET_CELL)))
+            if fv == all_first[0]:
+                below.append(("", None))
+                continue
+            before = all_first[list(all_first).index(fv) - 1]  # the previous value swept
+            d = diffs.get(values)
+            if d is None:  # a swept film size
+                below.append((f"vs {before}: other size", None))
+            else:
+                peak = rec["max_abs_diff"] * 255 if "max_abs_diff" in rec else float(np.max(d))  # the full image's
+                below.append((f"vs {before}: max {peak:.3g}/255", _fit_cell(_magma8(d), SHEET_CELL)))
+        cells += [top, below]
+    suptitle = ""
     if len(first_vals) < len(all_first) or len(rows) < n_rows:
         shown = [] if len(first_vals) == len(all_first) else \
             [f"{len(first_vals)} of the {len(all_first)} values of {first_name}"]
         if len(rows) < n_rows:
             shown.append(f"{len(rows)} of the {n_rows} combinations of {', '.join(n for n, _ in others)}")
-        fig.suptitle(_wrap(f"{' and '.join(shown)} shown, evenly spaced (every image, difference and number: "
-                           "in the folder and results.csv)", 30 * len(first_vals)), fontsize=9)
-    _save(fig, path, dpi=90)
+        suptitle = _wrap(f"{' and '.join(shown)} shown, evenly spaced (every image, difference and number: "
+                         "in the folder and results.csv)", 30 * len(first_vals))
+    any_diff = any(pic is not None for row in cells[1::2] for _, pic in row)
+    # The geometry, in pixels: each row's title band as tall as its tallest title, its pictures' band as tall
+    # as its tallest picture (a picture at the top of its cell, centred across it).
+    ncol, cell, gap = len(first_vals), SHEET_CELL, SHEET_GAP
+    bands = [SHEET_LINE * max(t.count("\n") + 1 for t, _ in row) + 6 for row in cells]
+    head = (14 * (suptitle.count("\n") + 1) + 2 * gap) if suptitle else gap
+    tall = [max([pic.shape[0] for _, pic in row if pic is not None] or [SHEET_LINE]) for row in cells]
+    tops = np.cumsum([head] + [b + t + gap for b, t in zip(bands, tall, strict=True)]).tolist()
+    pitch_x = cell + gap
+    width = gap + ncol * pitch_x + (SHEET_BAR if any_diff else 0)
+    height = tops[-1]
+    mosaic = np.full((height, width, 4), 255, np.uint8)
+    fig = plt.figure(figsize=(width / SHEET_DPI, height / SHEET_DPI), dpi=SHEET_DPI)
+    fig.rcq_fixed_layout = True  # placed here, pixel for pixel: _save leaves the layout alone
+    for r, row in enumerate(cells):
+        y, band = tops[r], bands[r]
+        for c, (title, pic) in enumerate(row):
+            x = gap + c * pitch_x
+            if pic is not None:
+                x0 = x + (cell - pic.shape[1]) // 2
+                mosaic[y + band:y + band + pic.shape[0], x0:x0 + pic.shape[1], :3] = pic
+            if title:
+                fig.text((x + cell / 2) / width, 1.0 - (y + 2) / height, title, ha="center", va="top", fontsize=8)
+    fig.add_artist(_pixels(mosaic))
+    if suptitle:
+        fig.text(0.5, 1.0 - gap / height, suptitle, ha="center", va="top", fontsize=9)
+    if any_diff:
+        from matplotlib.cm import ScalarMappable
+        from matplotlib.colors import Normalize
+
+        x0, y0 = gap + ncol * pitch_x, gap
+        cax = fig.add_axes([x0 / width, y0 / height, 16 / width, (height - head - y0) / height])
+        cb = fig.colorbar(ScalarMappable(Normalize(0, 8), "magma"), cax=cax)
+        cb.ax.tick_params(labelsize=7)
+        cb.set_label("|diff| (1/255)", fontsize=7)
+    _save(fig, path, dpi=SHEET_DPI)
 
 
 def error_vs_bits_plot(curves: dict, path: str) -> None:

@@ -1,0 +1,65 @@
+"""The lead's fixes of session 13 (each test fails without its fix)."""
+
+import matplotlib
+import matplotlib.image as mpimg
+import numpy as np
+
+from rcq.analysis import plots
+from rcq.analysis.sweep import SweepResult
+
+
+def _srgb8(x: float) -> int:
+    """sRGB's encoding of linear x in [0, 1] (IEC 61966-2-1), rounded to 8 bits: written out here, not taken
+    from rcq.io.images."""
+    s = 12.92 * x if x <= 0.0031308 else 1.055 * x ** (1 / 2.4) - 0.055
+    return int(np.floor(s * 255.0 + 0.5))
+
+
+def test_the_contact_sheet_is_one_picture_whose_cells_hold_the_images_and_their_differences(tmp_path, monkeypatch):
+    """`rcq sweep` of 16 values x 8 combinations (or more, cut to those): the sheet was 256 matplotlib axes
+    and 120 colour bars (one per difference panel, every one the same 0..8/255 magma), 28 s on an idle 2-core
+    machine (60 s in a loaded suite) and 124 s under a load of 6; now one picture of the cells, their titles as
+    text and one colour bar: 14 s under the same load (about 3 s idle). Checked here on a 2 x 2 sweep of flat
+    images: the sheet has one colour bar (labelled), and the pixel at the middle of each picture is the
+    image's sRGB colour, the middle of each difference panel magma's colour of the difference in 1/255
+    (scaled so that 8/255 is the top), the first value's difference cell blank."""
+    drawn = {}
+    real_save = plots._save
+
+    def keep(fig, path, dpi=100):
+        drawn["axes"] = [a.get_label() for a in fig.axes]
+        drawn["texts"] = [t.get_text() for t in fig.findobj(matplotlib.text.Text)]
+        drawn["overflow"] = plots.overflowing_text(fig)
+        real_save(fig, path, dpi)
+
+    monkeypatch.setattr(plots, "_save", keep)
+    # flat linear colours; a and b differ by 2.2/255 and 5.3/255 in their largest channel (away from the edges
+    # of magma's 256 entries, which lie at multiples of 8/256 / 255)
+    colours = {("1", "x"): (0.2, 0.4, 0.6), ("2", "x"): (0.2, 0.4, 0.6 + 2.2 / 255),
+               ("1", "y"): (0.5, 0.1, 0.05), ("2", "y"): (0.5 + 5.3 / 255, 0.1, 0.05)}
+    result = SweepResult([("f", ["1", "2"]), ("order", ["x", "y"])])
+    images = {}
+    for (f, o), c in colours.items():
+        result.records.append({"config": {"f": f, "order": o}, "seconds": 0.5})
+        images[(f, o)] = np.broadcast_to(np.float32(c), (5, 7, 3)).copy()
+    plots.contact_sheet(result, images, str(tmp_path / "sheet.png"))
+    assert len(drawn["axes"]) == 1 and "|diff| (1/255)" in drawn["texts"]  # one colour bar, not one a panel
+    assert drawn["overflow"] == []
+    sheet = np.round(mpimg.imread(tmp_path / "sheet.png")[..., :3] * 255).astype(int)
+    H, W = sheet.shape[:2]
+    # Find the pictures by their colours, not from the layout's constants: each flat image is one block.
+    for (f, o), c in colours.items():
+        want = [_srgb8(float(np.float32(v))) for v in c]
+        ys, xs = np.nonzero(np.all(sheet == want, axis=-1))
+        assert ys.size > 1000, (f, o, want)  # a cell's picture, drawn large (about 224 x 160 px)
+        # one rectangle, filled: its bounding box holds nothing else
+        assert ys.size == (ys.max() - ys.min() + 1) * (xs.max() - xs.min() + 1), (f, o)
+        assert xs.max() - xs.min() + 1 > 150 and (xs.max() - xs.min() + 1) / (ys.max() - ys.min() + 1) > 1.3
+    magma = matplotlib.colormaps["magma"]
+    for peak in (2.2, 5.3):  # the difference panels: magma at 2.2/8 and 5.3/8
+        want = np.array(magma(np.clip(peak / 8.0, 0, 1), bytes=True)[:3], int)
+        ys, xs = np.nonzero(np.all(np.abs(sheet - want) <= 1, axis=-1))
+        assert ys.size > 1000, peak
+    assert any(t.startswith("vs 1: max 2.2") for t in drawn["texts"])
+    assert any(t.startswith("vs 1: max 5.3") for t in drawn["texts"])
+    assert W < 1000 and H < 1200  # two cells across, four down, the bar: not a sheet sized for many more
