@@ -83,7 +83,7 @@ _CHUNK_POINTS = 1 << 18
 def _integrate(grid: Grid, a, b, t0, t1) -> np.ndarray:
     """The sum of Gauss-Legendre pairs between the centre-plane crossings (module docstring), a chunk of
     rays at a time (:data:`_CHUNK_POINTS`; each ray's sum is its own, so the chunks change no bit)."""
-    data = grid.data.astype(np.float64)
+    data = grid.data  # trilinear_ref reads the corners in float64: no float64 copy of the grid (1 GiB at 512^3)
     per_ray = 2 + int(sum(grid.resolution))
     step = max(1, _CHUNK_POINTS // per_ray)
     n = a.shape[0]
@@ -122,7 +122,7 @@ def optical_depth_brute(grid: Grid, o, d, steps: int = 20000, maxt=np.inf) -> np
     a, b, t0, t1 = _local_interval(grid, o, d, maxt)
     tau = np.zeros(a.shape[0])
     dt = (t1 - t0) / steps
-    data = grid.data.astype(np.float64)
+    data = grid.data  # trilinear_ref reads the corners in float64: no float64 copy of the grid (1 GiB at 512^3)
     for s in range(0, steps, 1000):
         ts = t0[:, None] + (np.arange(s, min(s + 1000, steps))[None, :] + 0.5) * dt[:, None]
         p = a[:, None, :] + ts[..., None] * b[:, None, :]

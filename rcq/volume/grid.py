@@ -544,6 +544,11 @@ def _albedo(params, default):
 
 
 def _check_finite(data: np.ndarray) -> None:
+    # min and max hold a NaN where any value is NaN, and +-Inf where one is: two passes without a temporary
+    # (np.isfinite of a 512^3 grid made a 128 MiB mask, 4 s of a loaded machine's 16 s set-up); the mask
+    # only where something is not finite, to say where
+    if data.size == 0 or (np.isfinite(data.min()) and np.isfinite(data.max())):
+        return
     bad = ~np.isfinite(data)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0][::-1])
@@ -617,9 +622,12 @@ def _check_tolerance(data, scale: float, variant: str | None) -> float:
     is true) interpolates in the texture unit, whose weights have 8 fractional bits: up to 2^-8 of the
     range of the data per axis, three axes, which the tolerance admits there."""
     data = np.asarray(data)
-    tol = 2e-3 * float(np.abs(data).max(initial=0.0)) * abs(scale) + 1e-6
+    # the largest |value| from the largest and the smallest value: np.abs made a copy of the grid (512 MiB at
+    # 512^3, 9 s of a loaded machine's 16 s set-up)
+    lo, hi = (float(data.min()), float(data.max())) if data.size else (0.0, 0.0)
+    tol = 2e-3 * max(hi, -lo, 0.0) * abs(scale) + 1e-6
     if (variant or "").startswith("cuda_") and data.size:
-        tol += 3 * 2.0 ** -8 * float(data.max() - data.min()) * abs(scale)
+        tol += 3 * 2.0 ** -8 * (hi - lo) * abs(scale)
     return tol
 
 

@@ -111,7 +111,11 @@ def test_optical_depth_1e4_per_step():
 def test_512_cubed_grid(rng):
     n = 512
     x = np.linspace(0, 1, n, dtype=np.float32)
-    data = (0.5 + 0.5 * np.sin(6 * x)[None, None, :] * np.cos(4 * x)[None, :, None] * np.ones((n, 1, 1), np.float32))
+    # one (Y, X) plane repeated along z, made in one allocation of the grid (the product with np.ones and the
+    # sum made three 512 MiB arrays, a third of the test's time on a loaded machine)
+    plane = 0.5 + (0.5 * np.sin(6 * x))[None, :] * np.cos(4 * x)[:, None]
+    data = np.ascontiguousarray(np.broadcast_to(plane, (n, n, n)))
+    assert data.dtype == np.float32
     d = grid_scene(data, env=BG, sensor=_persp((1.5, 2.0, 3.0), (0, 0, 0), res=8, fov=40))
     rc, ex = _pair(d, spp=1, f=2.0)
     # At f = 2 on a smooth 512^3 field the midpoint rule is already exact to 1e-5.
