@@ -63,3 +63,27 @@ def test_the_contact_sheet_is_one_picture_whose_cells_hold_the_images_and_their_
     assert any(t.startswith("vs 1: max 2.2") for t in drawn["texts"])
     assert any(t.startswith("vs 1: max 5.3") for t in drawn["texts"])
     assert W < 1000 and H < 1200  # two cells across, four down, the bar: not a sheet sized for many more
+
+
+def test_a_grid_with_only_an_inf_or_only_a_minus_inf_is_refused_as_before():
+    """The finiteness check now looks at the grid's min and max before it makes a mask of the grid (no
+    whole-grid temporary): a grid whose only bad value is +Inf, or -Inf, or one NaN among -Inf and
+    float32's largest values, is still refused, naming how many and the first voxel; a grid of float32's
+    extremes (finite) is not."""
+    import pytest
+
+    from rcq.errors import SceneError
+    from rcq.volume import grid as gridmod
+
+    big = np.finfo(np.float32).max
+    for bad, count, first in ((np.inf, 1, (3, 2, 1)), (-np.inf, 1, (3, 2, 1)), (np.nan, 2, (0, 0, 0))):
+        data = np.ones((4, 4, 4), np.float32)
+        data[1, 2, 3] = bad
+        if count == 2:
+            data[0, 0, 0] = -np.inf
+            data[3, 3, 3] = big
+        with pytest.raises(SceneError, match=rf"holds {count} NaN/Inf values \(first at voxel x,y,z=\({first[0]}, "
+                                             rf"{first[1]}, {first[2]}\)\)"):
+            gridmod._check_finite(data)
+    gridmod._check_finite(np.array([[[big, -big, 0.0]]], np.float32))  # finite: no error
+    gridmod._check_finite(np.zeros((0, 2, 2), np.float32))
