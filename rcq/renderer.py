@@ -57,7 +57,16 @@ from rcq.march.extent import (
 )
 from rcq.march.lights import MANY_VIEWS, scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
-from rcq.march.scatter import MediaExit, Scattering, ShapeExit, env_draw, make_source, ray_seed, with_environment
+from rcq.march.scatter import (
+    MediaExit,
+    Scattering,
+    ShapeExit,
+    env_draw,
+    make_source,
+    ray_seed,
+    samples_directions,
+    with_environment,
+)
 from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
@@ -276,6 +285,8 @@ def colour_bound(plan: MarchPlan, lights, environment: float = 0.0) -> float:
 
 #: an envmap's largest texel by its data array's JIT index (the last one asked)
 _ENV_MAX: dict[int, float] = {}
+#: the class names of environment emitters without sample_direction already warned of
+_UNSAMPLED_WARNED: set[str] = set()
 
 
 def environment_bound(scene) -> float:
@@ -283,7 +294,9 @@ def environment_bound(scene) -> float:
     largest texel times its ``scale``; another emitter's (``sunsky``) the largest radiance over 64^2 uniform
     directions and the 64^2 directions its own ``sample_direction`` draws from stratified points (an
     estimate: uniform directions alone missed the sun's disc, 0.34 for sunsky's default sky where its sun
-    has 21419, so the fixed-point buffer's integer bits and error_target's factor took the sky's)."""
+    has 21419, so the fixed-point buffer's integer bits and error_target's factor took the sky's). An
+    emitter without ``sample_direction`` (a Python one implementing ``eval`` alone): 256^2 uniform
+    directions, with a warning (it raised 'tried to call a pure virtual function', and the render failed)."""
     env = scene.environment()
     if env is None:
         return 0.0
@@ -299,15 +312,24 @@ def environment_bound(scene) -> float:
             _ENV_MAX.clear()
             _ENV_MAX[data.array.index] = top
         return top * float(np.max(np.asarray(params["scale"])))
-    n = 64
+    sampled = samples_directions(env)
+    n = 64 if sampled else 256
     u, v = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n)
     z, phi = 1.0 - 2.0 * u.ravel(), 2.0 * np.pi * v.ravel()
     r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-    uniform = mi.Vector3f(r * np.cos(phi), r * np.sin(phi), z)
-    # where the emitter puts its energy: a small bright disc (the sun) that a uniform grid of directions misses
-    ds, _ = env.sample_direction(dr.zeros(mi.Interaction3f, n * n), mi.Point2f(u.ravel(), v.ravel()))
+    dirs = [mi.Vector3f(r * np.cos(phi), r * np.sin(phi), z)]
+    if sampled:  # where the emitter puts its energy: a small bright disc (the sun) a uniform grid misses
+        ds, _ = env.sample_direction(dr.zeros(mi.Interaction3f, n * n), mi.Point2f(u.ravel(), v.ravel()))
+        dirs.append(ds.d)
+    elif type(env).__name__ not in _UNSAMPLED_WARNED:
+        _UNSAMPLED_WARNED.add(type(env).__name__)  # a Python emitter's class; Mitsuba's class_name() is 'Emitter'
+        warnings.warn(f"raycast: the environment emitter {type(env).__name__!r} has no sample_direction: its "
+                      f"largest radiance is taken over {n}^2 uniform directions, which can miss a spot "
+                      "smaller than about a degree (fixed point's colour range, error_target's bound); "
+                      "implement sample_direction, or use accumulation_bits=0 and no error_target",
+                      stacklevel=3)
     top = 0.0
-    for d in (uniform, ds.d):
+    for d in dirs:
         si = dr.zeros(mi.SurfaceInteraction3f, n * n)
         si.wi = -d
         si.t = dr.inf

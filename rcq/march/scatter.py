@@ -372,6 +372,19 @@ def is_constant_environment(env) -> bool:
     return env.class_name() == "ConstantBackgroundEmitter"
 
 
+def samples_directions(env) -> bool:
+    """Whether the emitter implements ``sample_direction`` and ``pdf_direction``: a Python emitter
+    (``mi.register_emitter``) may implement ``eval`` alone, and then Mitsuba's base raises
+    ('tried to call a pure virtual function'). Probed on one lane."""
+    try:
+        it = dr.zeros(mi.Interaction3f, 1)
+        ds, _ = env.sample_direction(it, mi.Point2f(0.5, 0.5), True)
+        env.pdf_direction(it, ds, True)
+    except (RuntimeError, NotImplementedError, AttributeError):
+        return False
+    return True
+
+
 def point_rng(seed, x):
     """A PCG32 for each march sample: stream ``seed`` (``mi.UInt64``, one per ray, from the sampler),
     state a hash of the float bits of the world point x (the sample's own, so every sample of a ray
@@ -397,7 +410,8 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active):
     r"""The environment's K directions and their weights at points ``o``: ``[(w, weight), ...]``.
 
     ``weight`` (``mi.Color3f``) is :math:`p(\omega)L_{env}(\omega)/q(\omega)/K`, q the pdf of the
-    strategy (or the sum of both pdfs with the balance heuristic, ``envmap``): the environment's
+    strategy (or the sum of both pdfs with the balance heuristic, ``envmap``; the phase function's alone for
+    a constant or an emitter without ``sample_direction``, :func:`samples_directions`): the environment's
     single-scattering source at a point is albedo times the sum over directions of weight times
     the shadow transmittance along w. ``next_2d()``: uniform ``mi.Point2f`` in [0, 1)^2 (a
     sampler's or :func:`point_rng`'s). ``o`` is the reference point of the emitter's sampling,
@@ -408,7 +422,7 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active):
     active = mi.Bool(active)
     it = dr.zeros(mi.Interaction3f, width)
     it.p = mi.Point3f(o)
-    both = not is_constant_environment(env)
+    both = not is_constant_environment(env) and samples_directions(env)  # else the phase function's alone
     out = []
 
     def radiance(w):

@@ -1,0 +1,80 @@
+"""Review 54: items earlier reviews found and left open (each test fails without its fix)."""
+
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import rcq.plugins  # noqa: F401  (registers raycast)
+
+
+class _EvalOnly(mi.Emitter):
+    """An environment emitter defined in Python that implements ``eval`` alone (no ``sample_direction``
+    or ``pdf_direction``): radiance ``c + s max(d.z, 0)`` (brightest, c + s, straight up)."""
+
+    def __init__(self, props):
+        mi.Emitter.__init__(self, props)
+        self.m_flags = mi.EmitterFlags.Infinite
+        self.c = props.get("c", 1.0)
+        self.s = props.get("s", 0.0)
+
+    def eval(self, si, active=True):
+        return mi.Color3f(self.c + self.s * dr.maximum(-si.wi.z, 0.0))
+
+    def set_scene(self, scene):
+        pass
+
+    def traverse(self, callback):
+        pass
+
+    def to_string(self):
+        return "_EvalOnly"
+
+
+mi.register_emitter("review54_eval_only", lambda props: _EvalOnly(props))
+
+
+def _env_scene(env, integrator, albedo=0.0):
+    medium = {"type": "heterogeneous", "scale": 0.5,
+              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(np.full((4, 4, 4, 1), 0.5, np.float32))}}
+    if albedo:
+        medium["albedo"] = albedo
+    return mi.load_dict({
+        "type": "scene", "env": env, "integrator": dict(type="raycast", **integrator),
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": mi.ScalarTransform4f().look_at(origin=[0, -0.3, -3], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}}},
+        "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium}})
+
+
+def test_a_python_environment_emitter_without_sample_direction_renders():
+    """A user registers an environment emitter of their own in Python (``mi.register_emitter``) that
+    implements ``eval`` alone, radiance 2 + 3 max(d.z, 0) (5 at the top), and renders with
+    ``accumulation_bits=12, compositing='back_to_front'``: the environment's bound (which sizes the
+    fixed-point buffer's integer bits) called the emitter's ``sample_direction``, and the render failed
+    ('get_trampoline(...sample_direction()): tried to call a pure virtual function!'). Physical mode with
+    ``env_samples=2`` (an albedo) failed the same way (its balance heuristic draws from the emitter). Now the
+    bound takes 256^2 uniform directions, with a warning naming the emitter (4.99, the top is 5), and
+    physical mode samples the phase function alone: the fixed-point image's brightest pixel is within 0.1 %
+    of float's; the physical render of a constant 1.5 written in Python equals Mitsuba's ``constant`` of
+    1.5 (both sample the phase function alone), max |difference| below 1e-5."""
+    from rcq.renderer import environment_bound
+
+    env = {"type": "review54_eval_only", "c": 2.0, "s": 3.0}
+    fixed_scene = _env_scene(env, {"accumulation_bits": 12, "compositing": "back_to_front"})
+    with pytest.warns(UserWarning, match="'_EvalOnly' has no sample_direction"):
+        bound = environment_bound(fixed_scene)
+    assert 4.9 <= bound <= 5.0, bound
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fixed = np.asarray(mi.render(fixed_scene, spp=1))
+        ref = np.asarray(mi.render(_env_scene(env, {"compositing": "back_to_front"}), spp=1))
+    assert ref.max() > 2.0, ref.max()  # the environment above 1 is seen behind the slab
+    assert np.all(np.isfinite(fixed)) and abs(fixed.max() - ref.max()) <= 1e-3 * ref.max(), (fixed.max(), ref.max())
+
+    py = np.asarray(mi.render(_env_scene({"type": "review54_eval_only", "c": 1.5}, {"env_samples": 2}, 0.8),
+                              spp=2))
+    own = np.asarray(mi.render(_env_scene({"type": "constant", "radiance": 1.5}, {"env_samples": 2}, 0.8), spp=2))
+    assert own.max() > 0.1 and np.abs(py - own).max() < 1e-5, (np.abs(py - own).max(), own.max())
