@@ -78,3 +78,31 @@ def test_a_python_environment_emitter_without_sample_direction_renders():
                               spp=2))
     own = np.asarray(mi.render(_env_scene({"type": "constant", "radiance": 1.5}, {"env_samples": 2}, 0.8), spp=2))
     assert own.max() > 0.1 and np.abs(py - own).max() < 1e-5, (np.abs(py - own).max(), own.max())
+
+
+def _headroom_twin(bound) -> int:
+    """The smallest m >= 0 with 2^m >= bound, on the bound's exact rational value (capped at 24)."""
+    from fractions import Fraction
+
+    f, m = Fraction(float(bound)), 0
+    while Fraction(2) ** m < f and m < 24:
+        m += 1
+    return m
+
+
+def test_headroom_for_is_exact_at_powers_of_two():
+    """Fixed point sizes its colour buffer with ``headroom_for(bound)``: the integer bits for colours up to
+    ``bound`` (review43). A bound one float64 ulp above 2^k (e.g. 16.000000000000004, a radiance of
+    2^4 + 2^-48) got k bits from ``ceil(np.log2(bound))`` (log2 rounded to 4.0), so the buffer held only up
+    to 2^k: 20 values of k (4 to 23) were one bit short. Now the bits come from the binary exponent: each of
+    2^k, one ulp above and below (float64 and float32), for k = -3 to 25, equals the integer twin. A NaN
+    bound got 0 bits though documented as the most (24): now 24."""
+    from rcq.optics.composite.fixed import MAX_HEADROOM, headroom_for
+
+    for k in range(-3, 26):
+        p = 2.0 ** k
+        for b in (p, np.nextafter(p, np.inf), np.nextafter(p, 0.0), np.nextafter(np.float32(p), np.float32(np.inf)),
+                  np.nextafter(np.float32(p), np.float32(0.0))):
+            assert headroom_for(b) == min(_headroom_twin(b), MAX_HEADROOM), (k, float(b), headroom_for(b))
+    assert headroom_for(float("inf")) == MAX_HEADROOM and headroom_for(float("nan")) == MAX_HEADROOM
+    assert headroom_for(1.0) == 0 and headroom_for(0.0) == 0 and headroom_for(-5.0) == 0

@@ -54,6 +54,7 @@ the buffer as UInt64 integers (loop state) and expose it exactly through
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import drjit as dr
@@ -80,12 +81,14 @@ MAX_HEADROOM = 24
 
 def headroom_for(bound: float) -> int:
     """The integer bits a colour buffer needs to hold colours up to ``bound`` unclipped: 0 for bound <= 1,
-    else ceil(log2 bound), at most :data:`MAX_HEADROOM` (an infinite or NaN bound gets that)."""
+    else ceil(log2 bound), at most :data:`MAX_HEADROOM` (an infinite or NaN bound gets that). Exact, from the
+    binary exponent: ``np.log2`` of a bound one float64 ulp above 2^k (k >= 4) rounded to k, one bit short."""
+    if not np.isfinite(bound) and not bound < 0.0:  # NaN too (it got 0 bits, though documented as this)
+        return MAX_HEADROOM
     if not bound > 1.0:
         return 0
-    if not np.isfinite(bound):
-        return MAX_HEADROOM
-    return min(int(np.ceil(np.log2(bound))), MAX_HEADROOM)
+    mant, exp = math.frexp(float(bound))  # bound = mant 2^exp, 0.5 <= mant < 1
+    return min(exp - 1 if mant == 0.5 else exp, MAX_HEADROOM)
 
 
 def mul128(a, b):
