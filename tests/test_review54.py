@@ -106,3 +106,38 @@ def test_headroom_for_is_exact_at_powers_of_two():
             assert headroom_for(b) == min(_headroom_twin(b), MAX_HEADROOM), (k, float(b), headroom_for(b))
     assert headroom_for(float("inf")) == MAX_HEADROOM and headroom_for(float("nan")) == MAX_HEADROOM
     assert headroom_for(1.0) == 0 and headroom_for(0.0) == 0 and headroom_for(-5.0) == 0
+
+
+def test_composite_takes_colours_above_one_as_the_integrator_does():
+    """``rcq.composite(colors, alphas, accumulation_bits=12)`` with shaded colours up to 3 (what raycast's
+    fixed point composites since review43: its buffer gets the integer bits the brightest colour needs):
+    refused, "composite: 'colors' must be finite and in [0, 1]", so a precision study could not composite
+    the integrator's own shaded samples. Now colours >= 0 are taken: float mode matches a float64 loop
+    (max |diff| 1.6e-7 measured), fixed point gets 2 integer bits (max |diff| 4.8e-4 against float64, colours
+    up to 2.18) and equals the integer twin exactly (whose
+    ``headroom=None`` now also holds the colours: it clipped them to 1), front to back and back to front;
+    negative or NaN colours and colours beyond 2^24 are still refused, naming 'colors'."""
+    import rcq
+    from rcq.errors import OptionError
+    from rcq.optics.composite.twins import composite_int_ref
+
+    rng = np.random.default_rng(54)
+    colors = rng.uniform(0.0, 3.0, (6, 9, 3))
+    alphas = rng.uniform(0.0, 0.6, (6, 9))
+    bg = np.array([0.2, 1.5, 0.7])
+    C64 = np.zeros((6, 3))
+    T = np.ones(6)
+    for k in range(9):
+        C64 += (T * alphas[:, k])[:, None] * colors[:, k]
+        T *= 1.0 - alphas[:, k]
+    C64 += T[:, None] * bg
+    for compositing in ("front_to_back", "back_to_front"):
+        Cf, _ = rcq.composite(colors, alphas, bg, compositing=compositing)
+        assert np.abs(Cf - C64).max() < 1e-5, (compositing, np.abs(Cf - C64).max())
+        C, _ = rcq.composite(colors, alphas, bg, compositing=compositing, accumulation_bits=12)
+        Ct, _ = composite_int_ref(colors, alphas, bg, compositing=compositing, accumulation_bits=12)
+        assert np.array_equal(C, Ct), (compositing, np.abs(C - Ct).max())
+        assert np.abs(C - C64).max() < 9 * 2.0**-12, (compositing, np.abs(C - C64).max())  # unclipped
+    for bad in (-colors, colors * np.nan, colors * 2.0**24):
+        with pytest.raises(OptionError, match="'colors'"):
+            rcq.composite(bad, alphas, accumulation_bits=12)

@@ -37,9 +37,11 @@ def check_inputs(colors, alphas, background, compositing, accumulation_bits, rou
     c = np.zeros(a.shape + (3,)) if colors is None else np.asarray(colors, dtype=np.float64)
     if c.shape != a.shape + (3,):
         raise OptionError(f"composite: 'colors' must be (rays, samples, 3) = {a.shape + (3,)} (got {c.shape})")
-    for name, arr in (("alphas", a), ("colors", c)):
-        if not np.all(np.isfinite(arr)) or arr.min(initial=0) < 0 or arr.max(initial=0) > 1:
-            raise OptionError(f"composite: '{name}' must be finite and in [0, 1]")
+    if not np.all(np.isfinite(a)) or a.min(initial=0) < 0 or a.max(initial=0) > 1:
+        raise OptionError("composite: 'alphas' must be finite and in [0, 1]")
+    # colours above 1 are a shaded sample's, as the integrator's (fixed point: integer bits, see composite)
+    if not np.all(np.isfinite(c)) or c.min(initial=0) < 0:
+        raise OptionError("composite: 'colors' must be finite and >= 0")
     bg = None
     if background is not None:
         b = np.asarray(background, dtype=np.float64)
@@ -103,7 +105,8 @@ def composite(colors, alphas, background=None, *, compositing: str = "front_to_b
     (``llvm_ad_rgb``, or ``$RCQ_VARIANT``) is selected.
 
     Args:
-        colors: (rays, samples, 3) in [0, 1], or None (absorption only).
+        colors: (rays, samples, 3), finite and >= 0 (above 1: a shaded
+            sample's), or None (absorption only).
         alphas: (rays, samples) opacities in [0, 1], already corrected for
             the step, front sample first.
         background: (3,) or (rays, 3) radiance behind the samples, or None.
@@ -121,26 +124,30 @@ def composite(colors, alphas, background=None, *, compositing: str = "front_to_b
         (``1 - T`` of a float32 T would lose it). In fixed
         point, C and A are the buffer's values :math:`k/2^N`, exact in
         float64; front to back, the background is added in float64,
-        ``C + (1 - A) * background``; back to front, it starts the buffer,
-        whose colours get the integer bits a background above 1 needs (up to
-        2^24; beyond, refused).
+        ``C + (1 - A) * background``; back to front, it starts the buffer.
+        The colour buffer gets the integer bits the brightest colour needs
+        (and back to front the background), as the integer twin's
+        ``headroom=None`` and the integrator's: up to 2^24; beyond, refused.
     """
     c, a, bg = check_inputs(colors, alphas, background, compositing, accumulation_bits, rounding)
     _ensure_variant()
     rays, n = a.shape
     fixed = bool(accumulation_bits)
     comp = make(compositing, int(accumulation_bits), rounding, 0.0, True)
-    if fixed and comp.reverse and bg is not None:
-        # back to front the buffer starts from the background: its integer bits hold it (it was clipped to 1)
+    if fixed:
+        # the colour buffer's integer bits hold the brightest colour, as the integrator's (colours above 1 were
+        # refused here though raycast accepts them); back to front the buffer starts from the background too
         from rcq.optics.composite.fixed import MAX_HEADROOM, headroom_for
 
-        top = float(bg.max())
-        if top > 2.0**MAX_HEADROOM:
-            raise OptionError(f"composite: 'background' reaches {top:g}, beyond the fixed-point buffer's largest "
-                              f"range 2^{MAX_HEADROOM} (back to front it starts the buffer): use "
-                              "compositing='front_to_back' (the background added after the buffer, in float64) "
-                              "or accumulation_bits=0")
-        comp.headroom = headroom_for(top)
+        top_c = float(c.max(initial=0.0))
+        top_b = float(bg.max()) if comp.reverse and bg is not None else 0.0
+        if max(top_c, top_b) > 2.0**MAX_HEADROOM:
+            what, fix = (("'colors' reach", "") if top_c >= top_b else
+                         ("'background' reaches", " (back to front it starts the buffer): use "
+                          "compositing='front_to_back' (the background added after the buffer, in float64) or"))
+            raise OptionError(f"composite: {what} {max(top_c, top_b):g}, beyond the fixed-point buffer's largest "
+                              f"range 2^{MAX_HEADROOM}{fix or ': use'} accumulation_bits=0")
+        comp.headroom = headroom_for(max(top_c, top_b))
     F, dtype = (dr.float64_array_t(mi.Float), np.float64) if fixed else (mi.Float, np.float32)
     bg_dr = None
     if bg is not None and comp.reverse:

@@ -101,9 +101,9 @@ def composite_int_ref(colors, alphas, background=None, *, compositing: str = "fr
             back-to-front background) are coded clamped to :math:`2^m`
             and the colour buffer saturates there, the opacity at 1 (the
             renderer's shaded colours above 1: ``FixedFrontToBack``). None:
-            as :func:`rcq.composite` takes it, 0, or back to front the
-            fewest that hold the background (the smallest m with
-            :math:`2^m` at least its largest channel).
+            as :func:`rcq.composite` takes it, the fewest that hold the
+            colours and, back to front, the background (the smallest m >= 0
+            with :math:`2^m` at least their largest channel).
 
     Returns:
         ``(C (rays, 3), A (rays,) or None)`` as float64 arrays of the
@@ -128,10 +128,12 @@ def composite_int_ref(colors, alphas, background=None, *, compositing: str = "fr
         background = [background] * rays
     if headroom is None:
         headroom = 0
+        largest = max((_exact(x) for row in (colors if colors is not None else []) for s in row for x in s),
+                      default=0)
         if compositing == "back_to_front" and background is not None:
-            largest = max(_exact(x) for row in background for x in row)
-            while 2**headroom < largest:
-                headroom += 1
+            largest = max(largest, max(_exact(x) for row in background for x in row))
+        while 2**headroom < largest:
+            headroom += 1
     top = 2 ** int(headroom)
     C_out = np.zeros((rays, 3))
     A_out = np.zeros(rays)
