@@ -28,6 +28,7 @@ environment emitter is seen, else each sample counts with the opacity
 from __future__ import annotations
 
 import threading
+import warnings
 
 import drjit as dr
 import mitsuba as mi
@@ -35,7 +36,14 @@ import numpy as np
 
 from rcq.errors import OptionError
 from rcq.march.exact import _rays, optical_depth_exact, optical_depth_exact_between
-from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
+from rcq.march.extent import (
+    camera_outside_medium_message,
+    media_pieces,
+    medium_intervals,
+    point_inside_shape,
+    sensor_ray_origins,
+    shape_is_grid_box,
+)
 from rcq.options import SAMPLING_INTEGRATOR_PROPERTIES
 from rcq.renderer import VolumeRenderer
 from rcq.volume.grid import check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
@@ -79,6 +87,7 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         self._key = None
         self._scene = None  # the scene warned about shapes not drawn
         self._box = True
+        self._origins_checked = set()  # (scene, sensor medium, grids) whose rays' origins were checked
         # the grids of the scene last rendered are kept: two Python threads rendering through one
         # integrator take turns (as raycast's)
         self._lock = threading.Lock()
@@ -108,6 +117,7 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         # one row per ray: an orthographic camera's rays share one direction (Dr.Jit keeps one value)
         o, d = _rays(np.array(ray.o, dtype=np.float64).T, np.array(ray.d, dtype=np.float64).T)
         grids = self._grids
+        self._warn_origins_inside(scene, medium, o)
         if self._box:
             tau = optical_depth_exact(grids[0], o, d)
             if medium is None or medium.ptr != grids[0].medium.ptr:
@@ -149,6 +159,45 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         # an rgba film's A by volpath's rule, as raycast's: 1 with an environment seen, else each sample
         # counts with the opacity 1 - T as probability (A was 1 in every pixel, also where rays miss)
         return L, VolumeRenderer.alpha_mask(scene, T, active, sampler, None, self._hide_emitters), []
+
+    def _warn_origins_inside(self, scene, medium, o) -> None:
+        """Once per scene, sensor medium and grids: rays that start inside a medium's shape while the sensor
+        names another medium (or none) see none of it (volpath's rule, which this integrator follows): said,
+        as raycast says it (a camera inside the shape, or a ``near_clip`` that starts the rays there; it said
+        nothing, and the image was the bare background). Checked on the origins of a few of the rays (the
+        centre-most, the extremes along each axis and 16 spread; every ray's by the grid's box where the shape is it);
+        the sensor named is the scene's whose rays start there."""
+        key = (id(scene), None if medium is None else medium.ptr, self._key)
+        if key in self._origins_checked or o.shape[0] == 0:
+            return
+        self._origins_checked.add(key)
+        centre = int(np.argmin(np.sum((o - o.mean(axis=0)) ** 2, axis=1)))
+        lanes = sorted({centre, *np.argmin(o, axis=0).tolist(), *np.argmax(o, axis=0).tolist(),
+                        *np.linspace(0, o.shape[0] - 1, 16).astype(int).tolist()})
+        for g in self._grids:
+            if medium is not None and medium.ptr == g.medium.ptr:
+                continue
+            for sh in g.shapes:
+                box = g.to_local if self._box else None
+                if box is not None:  # the grid's box: every ray's origin at once
+                    a = o @ box[:3, :3].T + box[:3, 3]
+                    inside = o[np.all((a > 0.0) & (a < 1.0), axis=1)]
+                else:
+                    inside = [q for q in o[lanes] if point_inside_shape(scene, sh, q, None)]
+                if len(inside) == 0:
+                    continue
+                for sensor in scene.sensors():
+                    for i, q in enumerate(sensor_ray_origins(sensor)):
+                        if point_inside_shape(scene, sh, q, box):
+                            warnings.warn("rcq_exact: " + camera_outside_medium_message(sensor, g.medium, sh, i > 0),
+                                          stacklevel=4)
+                            return
+                p = ", ".join(f"{c:.4g}" for c in inside[0])
+                warnings.warn(f"rcq_exact: camera rays start inside shape {sh.id() or '(no id)'!r} (at ({p})) "
+                              f"outside every medium (the sensor names none of {g.medium.id() or '(no id)'!r}), as "
+                              "volpath's do, and see none of this medium; start them before the shape (the "
+                              "sensor's position or near_clip) or give the sensor the medium", stacklevel=4)
+                return
 
     def aov_names(self):
         return []

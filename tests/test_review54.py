@@ -141,3 +141,26 @@ def test_composite_takes_colours_above_one_as_the_integrator_does():
     for bad in (-colors, colors * np.nan, colors * 2.0**24):
         with pytest.raises(OptionError, match="'colors'"):
             rcq.composite(bad, alphas, accumulation_bits=12)
+
+
+def test_rcq_exact_warns_of_a_near_clip_that_starts_the_rays_inside_the_cube():
+    """The scene of test_review51's near_clip test (camera at z=4 outside a fog cube on [-1, 1]^3,
+    ``near_clip=3.5``, the sensor names no medium) rendered with ``rcq_exact``: the rays start inside the
+    cube, outside every medium (volpath's rule), and see none of the fog: image mean 1.0 (0.719 with the
+    default near_clip). raycast warns of it (review51); rcq_exact said nothing. Now it warns as raycast does,
+    naming the sensor, the shape and the near_clip, once per scene; the default near_clip gives no warning.
+    A camera inside the cube (z=0.5) is warned of too."""
+    from tests.test_review51 import _render, _scene
+
+    with pytest.warns(UserWarning) as rec:
+        img = _render(_scene({"type": "rcq_exact"}, near_clip=3.5))
+    said = [str(w.message) for w in rec if "near_clip" in str(w.message)]
+    assert said and said[0].startswith("rcq_exact: ") and "sensor 'sensor'" in said[0], said
+    assert "'box'" in said[0] and "near_clip=3.5" in said[0], said
+    assert np.allclose(img, 1.0)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*(inside|near_clip).*")
+        img = _render(_scene({"type": "rcq_exact"}))
+    assert 0.6 < img.mean() < 0.8
+    with pytest.warns(UserWarning, match=r"rcq_exact: .*sensor 'sensor'.*'box'"):
+        _render(_scene({"type": "rcq_exact"}, origin=(0.0, 0.0, 0.5)))
