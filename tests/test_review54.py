@@ -164,3 +164,28 @@ def test_rcq_exact_warns_of_a_near_clip_that_starts_the_rays_inside_the_cube():
     assert 0.6 < img.mean() < 0.8
     with pytest.warns(UserWarning, match=r"rcq_exact: .*sensor 'sensor'.*'box'"):
         _render(_scene({"type": "rcq_exact"}, origin=(0.0, 0.0, 0.5)))
+
+
+@pytest.mark.parametrize("preset", ["auto", "auto@data"])
+def test_an_error_about_the_preset_auto_picked_says_auto_picked_it(preset):
+    """``rcq render big.npy`` (the default ``--preset auto``) on data spanning 1e37 to 1.7e38: refused with
+    "preset 'mr-generic': the scan's values span [1e+37, 1.7e+38], too wide a range for float32 ...": a preset
+    the user never named, with no word that auto chose it. Now the error starts "preset 'auto' picked
+    'mr-generic' (the data does not look like CT in Hounsfield units ...; name another with --preset ...)",
+    then the same reason ('auto@data': "auto@data: a preset in percentile units follows each scan already",
+    which did not say the preset was mr-generic); a preset named by the user keeps its error as it was."""
+    from rcq.errors import OptionError
+    from rcq.io.readers import Scan
+    from rcq.scan import render
+
+    data = np.linspace(1e37, 1.7e38, 16 ** 3, dtype=np.float64).reshape(16, 16, 16).astype(np.float32)
+    scan = Scan(data=data, spacing=np.ones(3), origin=np.zeros(3), direction=np.eye(3), source="big.npy")
+    with pytest.raises(OptionError) as info:
+        render.prepare(scan, preset=preset, res=32)
+    msg = str(info.value)
+    assert msg.startswith("preset 'auto' picked 'mr-generic' (the data does not look like CT"), msg
+    reason = "'@' rescales a preset in data units" if "@" in preset else "scan's values span [1e+37, 1.7e+38]"
+    assert "--preset" in msg and reason in msg, msg
+    with pytest.raises(OptionError) as info:
+        render.prepare(scan, preset="mr-generic", res=32)
+    assert "auto" not in str(info.value) and str(info.value).startswith("preset 'mr-generic'"), str(info.value)

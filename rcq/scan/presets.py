@@ -75,6 +75,8 @@ class Preset:
     #: and VTK's nodes it was sampled from (a ParaView preset's: ``color``, ``opacity``, ``space``,
     #: ``hsv_wrap``), which '@' rescales in log space and samples again, as ParaView rescales a log map
     log_nodes: dict | None = field(default=None, repr=False)
+    #: where ``auto`` picked this preset: what it picked and why, for errors and warnings about it
+    chosen_by: str = ""
 
     def unit_distance(self, spacing, shape=None) -> float:
         """raycast's ``opacity_unit_distance`` for a scan of ``spacing`` (mm, x y z) and ``shape`` (its data's,
@@ -214,31 +216,52 @@ def load(name_or_path: str, data: np.ndarray | None = None, padding=None) -> Pre
     m = _RESCALE.match(name_or_path)
     if is_rescaled(name_or_path):
         base = load(m.group("name"), data, padding)
-        if m.group("to") == "data":
-            if data is None:
-                raise OptionError(f"preset {name_or_path!r}: '@data' rescales to the scan's range; no data given")
-            finite = np.asarray(data, dtype=np.float64)
-            finite = finite[np.isfinite(finite)]
-            if finite.size == 0:
-                raise OptionError(f"preset {name_or_path!r}: '@data': the scan has no finite value")
-            from rcq.scan.check import own_range
-
-            # the scanner's padding (the file's, or a value below -3100 that many voxels hold) is no data
-            lo, hi = own_range(np.asarray(data), padding)[:2] if finite.size == np.size(data) else \
-                (float(finite.min()), float(finite.max()))
-        else:
-            try:
-                lo, hi = (float(v) for v in m.group("to").split(","))
-            except ValueError:
-                raise OptionError(f"preset {name_or_path!r}: the suffix must be '@data' or '@LO,HI' with numbers "
-                                  f"(got '@{m.group('to')}')") from None
-        return rescaled(base, lo, hi, name_or_path)
+        if base.chosen_by:  # auto@...: an error about the preset auto picked says it was auto's pick
+            try:  # (rescaled keeps chosen_by)
+                return _rescaled_to(base, m, name_or_path, data, padding)
+            except OptionError as exc:
+                raise OptionError(f"{base.chosen_by}: {exc}") from None
+        return _rescaled_to(base, m, name_or_path, data, padding)
     if name_or_path.startswith("window:") and not os.path.exists(name_or_path):
         return window_level(name_or_path)
     if name_or_path == "auto":
         if data is None:
             raise OptionError("preset 'auto' picks a preset from the data; no data given")
-        name_or_path = "ct-bone" if looks_like_ct(data, padding) else "mr-generic"
+        ct = looks_like_ct(data, padding)
+        chosen = "ct-bone" if ct else "mr-generic"
+        why = ("the data looks like CT in Hounsfield units" if ct else
+               "the data does not look like CT in Hounsfield units: its lowest value is not from -3100 to -900, or "
+               "over 1 % of its voxels lie above 4000")
+        return dataclasses.replace(load(chosen), chosen_by=f"preset 'auto' picked {chosen!r} ({why}; name "
+                                                           "another with --preset, in Python preset='NAME')")
+    return _named(name_or_path)
+
+
+def _rescaled_to(base: Preset, m, name_or_path: str, data, padding) -> Preset:
+    """``base`` rescaled as the suffix of ``name_or_path`` (matched as ``m``) says (:func:`load`)."""
+    if m.group("to") == "data":
+        if data is None:
+            raise OptionError(f"preset {name_or_path!r}: '@data' rescales to the scan's range; no data given")
+        finite = np.asarray(data, dtype=np.float64)
+        finite = finite[np.isfinite(finite)]
+        if finite.size == 0:
+            raise OptionError(f"preset {name_or_path!r}: '@data': the scan has no finite value")
+        from rcq.scan.check import own_range
+
+        # the scanner's padding (the file's, or a value below -3100 that many voxels hold) is no data
+        lo, hi = own_range(np.asarray(data), padding)[:2] if finite.size == np.size(data) else \
+            (float(finite.min()), float(finite.max()))
+    else:
+        try:
+            lo, hi = (float(v) for v in m.group("to").split(","))
+        except ValueError:
+            raise OptionError(f"preset {name_or_path!r}: the suffix must be '@data' or '@LO,HI' with numbers "
+                              f"(got '@{m.group('to')}')") from None
+    return rescaled(base, lo, hi, name_or_path)
+
+
+def _named(name_or_path: str) -> Preset:
+    """A preset file (rcq's JSON, 3D Slicer's, ParaView's) or a bundled preset by name (:func:`load`)."""
     if name_or_path.lower().endswith(foreign.SUFFIXES) or foreign.split_name(name_or_path)[1] is not None:
         return from_json(foreign.read(name_or_path), where=name_or_path)  # 3D Slicer's and ParaView's files
     if name_or_path.endswith(".json") or os.sep in name_or_path:

@@ -59,7 +59,13 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
     if not isinstance(scan, Scan):
         scan = read_scan(scan, **(reader or {}))
     p = presets.load(preset, scan.data, scan.padding)
-    tf, info = presets.resolve(p, scan.data, scan.padding)
+    try:
+        tf, info = presets.resolve(p, scan.data, scan.padding)
+        p.unit_distance(scan.spacing, scan.data.shape)
+    except OptionError as exc:  # about the preset auto picked: say it was auto's pick (it named mr-generic only)
+        if not p.chosen_by:
+            raise
+        raise OptionError(f"{p.chosen_by}: {exc}") from None
     az, el = view_angles(view, azimuth, elevation)
     if res <= 0 or spp <= 0:
         raise OptionError(f"'res' and 'spp' must be positive (got {res}, {spp})")
@@ -76,7 +82,7 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
         found = [w + f"; to stretch the preset over the scan's range, as ParaView's Rescale to data range does: "
                  f"--preset '{preset}@data'" if "written for other units" in w else w for w in found]
     for w in found:
-        warn(f"preset {p.name}: {w}")
+        warn(f"preset {p.name}: {w}" + (f" ({p.chosen_by})" if p.chosen_by else ""))
     return Prepared(scan, tf, settings, info, found)
 
 
