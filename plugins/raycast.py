@@ -404,9 +404,11 @@ def _grad_enabled(value) -> bool:
 
 
 def _to_mitsuba(value):
-    """A traversed value as the Mitsuba type ``mi.traverse`` can assign in place."""
+    """A traversed value as the Mitsuba type ``mi.traverse`` can assign in place. A boolean as an ``mi.Float``
+    0 or 1: an ``mi.Bool`` turned any number assigned to it into True (``params['jitter'] = 2.0`` was on,
+    silently); a Float keeps the number for :func:`_from_mitsuba` to refuse (True and False are 1 and 0)."""
     if isinstance(value, bool):
-        return mi.Bool(value)
+        return mi.Float(float(value))
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim == 2 or (arr.ndim == 1 and arr.shape == (3,) and isinstance(value, tuple)):
         return mi.Color3f(*np.atleast_2d(arr).T.astype(np.float32))
@@ -422,7 +424,11 @@ def _from_mitsuba(param, like, name: str = "value"):
     if isinstance(like, tuple) and arr.size != len(like):  # a colour: one Color3f (its first 3 numbers were taken)
         raise OptionError(f"raycast: '{name}' takes one colour ({len(like)} numbers; got {arr.size})")
     if isinstance(like, bool):
-        return bool(param[0])
+        v = float(arr.ravel()[0])
+        if v not in (0.0, 1.0):
+            raise OptionError(f"raycast: '{name}' is true or false: assign True or False (or 1, 0) to it "
+                              f"(got {v:g})")
+        return v == 1.0
     if isinstance(like, tuple):
         return tuple(arr.ravel()[:3])
     if isinstance(like, np.ndarray):

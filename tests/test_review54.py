@@ -189,3 +189,27 @@ def test_an_error_about_the_preset_auto_picked_says_auto_picked_it(preset):
     with pytest.raises(OptionError) as info:
         render.prepare(scan, preset="mr-generic", res=32)
     assert "auto" not in str(info.value) and str(info.value).startswith("preset 'mr-generic'"), str(info.value)
+
+
+def test_a_traversed_boolean_refuses_other_numbers():
+    """``params = mi.traverse(rc); params['jitter'] = 2.0; params.update()``: jitter was traversed as an
+    ``mi.Bool``, which turned 2.0 (and 0.5, -1, NaN) into True: jitter on, silently, where
+    ``set_options(jitter=2.0)`` is refused ("'jitter' must be true or false"). Now jitter is traversed as an
+    ``mi.Float`` holding 1 or 0: True, False, 1, 0 and ``mi.Bool`` are taken; another number is refused,
+    naming 'jitter' and what it takes, and the parameter shows the option in force again. (No integer
+    option is traversed; ``set_options``/``load_dict`` refuse 2.5 for an integer option already.)"""
+    from rcq.errors import OptionError
+
+    rc = mi.load_dict({"type": "raycast"})
+    params = mi.traverse(rc)
+    for value, want in ((True, True), (False, False), (1, True), (0.0, False), (mi.Bool(True), True)):
+        params["jitter"] = value
+        params.update()
+        assert rc.renderer.options.jitter is want, (value, rc.renderer.options.jitter)
+    for bad in (2.0, 0.5, -1, float("nan"), mi.Float(3.0)):
+        params["jitter"] = bad
+        with pytest.raises(OptionError, match=r"'jitter' is true or false: assign True or False"):
+            params.update()
+        assert rc.renderer.options.jitter is True and float(np.asarray(params["jitter"])[0]) == 1.0
+    with pytest.raises(OptionError, match=r"'accumulation_bits' must be an integer \(got 2.5\)"):
+        rc.set_options(accumulation_bits=2.5)
