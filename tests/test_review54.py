@@ -213,3 +213,42 @@ def test_a_traversed_boolean_refuses_other_numbers():
         assert rc.renderer.options.jitter is True and float(np.asarray(params["jitter"])[0]) == 1.0
     with pytest.raises(OptionError, match=r"'accumulation_bits' must be an integer \(got 2.5\)"):
         rc.set_options(accumulation_bits=2.5)
+
+
+def test_a_long_step_gets_heartbeat_lines_in_a_log(monkeypatch, capsys):
+    """``rcq study ... > log 2>&1`` (stderr not a terminal): the plain progress lines (review50) were said only
+    when the bar stepped, so one long step (a render of several minutes) left the log without a line for its
+    whole length. Now a daemon thread says a heartbeat line, "... (working on the next)", once no line was
+    said for LINE_EVERY (20) s. Fake clock, the heartbeat's check called directly (no waiting): after 2
+    steps 9 s apart (no line yet) and 25 s more without a step, one heartbeat line at 43 s; another check
+    5 s later says nothing (a line was said 5 s ago); the next step at 70 s says its line as before. The
+    thread runs only with lines on, is a daemon, and is gone once the bar is closed."""
+    from rcq.analysis import progress
+
+    now = [0.0]
+    monkeypatch.setattr(progress, "_clock", lambda: now[0])
+    try:
+        progress.configure(False, lines=True)
+        with progress.bar(9, "[3/9] reference") as b:
+            assert b._heart is not None and b._heart.daemon and b._heart.is_alive()
+            for _ in range(2):
+                now[0] += 9.0
+                b.update()
+            now[0] += 25.0
+            b._beat()
+            now[0] += 5.0
+            b._beat()
+            now[0] += 22.0
+            b.update()
+        assert not b._heart.is_alive()
+        err = capsys.readouterr().err.splitlines()
+        assert err == ["rcq: [3/9] reference: 2/9 renders, 43 s (working on the next)",
+                       "rcq: [3/9] reference: 3/9 renders, 70 s"], err
+        progress.configure(False, lines=False)
+        with progress.bar(6, "sweep") as b:
+            assert b._heart is None
+            now[0] += 60.0
+            b._beat()
+        assert capsys.readouterr().err == ""
+    finally:
+        progress.configure(False)

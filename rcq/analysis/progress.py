@@ -11,7 +11,10 @@ Where there is no bar but ``configure(..., lines=True)`` (the CLI, stderr
 not a terminal, no ``--quiet``: a pipe, a CI log), the outermost bar says a
 plain line on stderr instead, at most every :data:`LINE_EVERY` seconds, as
 it steps: ``rcq: [3/9] reference: 12 renders, 40 s`` (review50: a
-``rcq study --quick`` section ran 100-150 s with no line in a CI log).
+``rcq study --quick`` section ran 100-150 s with no line in a CI log). A step
+that takes longer (one long render) gets a heartbeat line from a daemon thread,
+``rcq: [3/9] reference: 3 renders, 47 s (working on the next)``, once no line
+was said for LINE_EVERY seconds (it said nothing until the step ended).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import threading
 import time
 
 _enabled = False
@@ -61,16 +65,37 @@ class _Bar:
         _open += 1
         _bars.append(self)
         self._closed = False
+        self._lock = threading.Lock()  # the heartbeat's line and update's
+        self._stop = threading.Event()
+        self._heart = None
+        if self._lines:
+            self._heart = threading.Thread(target=self._heartbeat, name=f"rcq progress: {desc}", daemon=True)
+            self._heart.start()
 
     def update(self, n: int = 1) -> None:
         self._tqdm.update(n)
-        self._done += n  # a disabled tqdm does not count
-        if self._lines and _clock() - self._last >= LINE_EVERY:
-            self._last = _clock()
-            done = self._done
-            of = "" if self._total is None else f"/{self._total}"
-            print(f"rcq: {self._desc}: {done}{of} {self._unit}{'' if done == 1 and not of else 's'}, "
-                  f"{self._last - self._t0:.0f} s", file=sys.stderr, flush=True)
+        with self._lock:
+            self._done += n  # a disabled tqdm does not count
+            if self._lines and _clock() - self._last >= LINE_EVERY:
+                self._say()
+
+    def _say(self, note: str = "") -> None:
+        self._last = _clock()
+        done = self._done
+        of = "" if self._total is None else f"/{self._total}"
+        print(f"rcq: {self._desc}: {done}{of} {self._unit}{'' if done == 1 and not of else 's'}, "
+              f"{self._last - self._t0:.0f} s{note}", file=sys.stderr, flush=True)
+
+    def _beat(self) -> None:
+        """The heartbeat: a line where none was said for LINE_EVERY seconds (a step still running)."""
+        with self._lock:
+            if self._lines and not self._closed and _clock() - self._last >= LINE_EVERY:
+                self._say(" (working on the next)")
+
+    def _heartbeat(self) -> None:
+        # wakes every quarter of LINE_EVERY (real seconds); _beat decides by the clock
+        while not self._stop.wait(LINE_EVERY / 4):
+            self._beat()
 
     def set_postfix_str(self, text: str) -> None:
         self._tqdm.set_postfix_str(text, refresh=False)
@@ -82,7 +107,11 @@ class _Bar:
     def close(self) -> None:
         global _open
         if not self._closed:
-            self._closed = True
+            with self._lock:
+                self._closed = True
+            self._stop.set()
+            if self._heart is not None and self._heart is not threading.current_thread():
+                self._heart.join()
             _open -= 1
             if self in _bars:
                 _bars.remove(self)
