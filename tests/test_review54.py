@@ -252,3 +252,23 @@ def test_a_long_step_gets_heartbeat_lines_in_a_log(monkeypatch, capsys):
         assert capsys.readouterr().err == ""
     finally:
         progress.configure(False)
+
+
+def test_no_entry_point_hands_a_user_string_to_a_tensor_and_fit_names_a_file_name_target(tmp_path):
+    """``mi.TensorXf("abc")`` hangs Dr.Jit 1.5.0 (measured: killed after 20 s). rcq's only TensorXf of a user's
+    value is fit's target, made from :func:`rcq.analysis.fit.check_target`'s float32 array, so a string never
+    reaches it; ``set_options(tf_points="abc")`` is parsed as text and refused. But
+    ``fit_parameters(scene, "target.exr", keys)`` (a path where an image is taken) said "10 target image(s)
+    for 1 sensor(s)" (the path's characters counted), and ``["target.exr"]`` NumPy's "could not convert
+    string to float: 'target.exr'". Now both are refused naming the target, that it is a file name, and how
+    to read it (read_targets, or ``rcq fit``)."""
+    from rcq.analysis.fit import fit_parameters
+    from rcq.errors import OptionError
+
+    rc = mi.load_dict({"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 1 1 1 1 1"})
+    with pytest.raises(OptionError, match="tf_points"):
+        rc.set_options(tf_points="abc")
+    scene = _env_scene({"type": "constant"}, {"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 1 1 1"})
+    for targets in ("target.exr", ["target.exr"], [tmp_path / "t.exr"]):
+        with pytest.raises(OptionError, match=r"fit: target 1 is a file name .*read_targets"):
+            fit_parameters(scene, targets, ["integrator.tf_points_alpha"], iterations=1)

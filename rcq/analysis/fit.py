@@ -320,6 +320,10 @@ def check_target(img, sensor, name: str = "target") -> np.ndarray:
     if is_xyz_film(sensor.film()):
         raise OptionError(f"fit: {name}: the film has pixel_format=\"xyz\" (CIE X, Y, Z); fit compares R, G, B "
                           "(or Y): set the film's pixel_format to rgb or luminance")
+    if isinstance(img, (str, bytes, os.PathLike)):  # NumPy's "could not convert string to float"
+        raise OptionError(f"fit: {name} is a file name ({os.fspath(img)!r}), not an image: give the image as an "
+                          "array (H, W, 3), e.g. read with rcq.analysis.fit.read_targets([path], sensors), or use "
+                          "rcq fit SCENE IMAGE")
     a = np.asarray(img, dtype=np.float32)
     if a.ndim == 2:
         a = a[..., None]
@@ -556,6 +560,8 @@ def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, 
         raise OptionError(f"fit: the learning rate (--lr) must be a positive number (got {lr})")
     if step not in ("iteration", "view"):
         raise OptionError(f"fit: 'step' must be 'iteration' or 'view' (got {step!r})")
+    if isinstance(targets, (str, bytes, os.PathLike)):  # len() of a path counted its characters as images
+        targets = [targets]
     if len(targets) != len(sensors):
         raise OptionError(f"fit: {len(targets)} target image(s) for {len(sensors)} sensor(s)")
     targets = [check_target(t, s, f"target {i + 1}") for i, (t, s) in enumerate(zip(targets, sensors, strict=True))]
