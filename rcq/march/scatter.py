@@ -406,7 +406,7 @@ def ray_seed(sampler, active):
     return (hi << 32) | lo
 
 
-def env_directions(env, wi, o, g: float, next_2d, k: int, active):
+def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool | None = None):
     r"""The environment's K directions and their weights at points ``o``: ``[(w, weight), ...]``.
 
     ``weight`` (``mi.Color3f``) is :math:`p(\omega)L_{env}(\omega)/q(\omega)/K`, q the pdf of the
@@ -422,7 +422,9 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active):
     active = mi.Bool(active)
     it = dr.zeros(mi.Interaction3f, width)
     it.p = mi.Point3f(o)
-    both = not is_constant_environment(env) and samples_directions(env)  # else the phase function's alone
+    if sampled is None:
+        sampled = samples_directions(env)
+    both = not is_constant_environment(env) and sampled  # else the phase function's alone
     out = []
 
     def radiance(w):
@@ -458,10 +460,12 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active):
 def env_draw(env, g: float, k: int, seed, active):
     """draw(x, wi): :func:`env_directions` at the march sample x with its own :func:`point_rng`."""
 
+    sampled = samples_directions(env)  # probed here, outside the march's recorded loop
+
     def draw(x, wi):
         rng = point_rng(seed, x)
         return env_directions(env, wi, x, g, lambda: mi.Point2f(rng.next_float32(), rng.next_float32()), k,
-                              active)
+                              active, sampled)
 
     return draw
 
