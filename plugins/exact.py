@@ -38,7 +38,7 @@ from rcq.march.exact import _rays, optical_depth_exact, optical_depth_exact_betw
 from rcq.march.extent import media_pieces, medium_intervals, shape_is_grid_box
 from rcq.options import SAMPLING_INTEGRATOR_PROPERTIES
 from rcq.renderer import VolumeRenderer
-from rcq.volume.grid import check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
+from rcq.volume.grid import HeldArray, check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
 
 if mi.variant() is None:
     raise ImportError("rcq's plugins derive from the variant's classes: set a variant first, "
@@ -49,11 +49,11 @@ VARIANT = mi.variant()
 
 def _scene_key(scene) -> tuple:
     """What the integrator's grids are read from: each medium shape's box, its medium's data array (by its
-    JIT index) or homogeneous value, and its scale."""
+    JIT index, held: rcq.volume.grid.HeldArray) or homogeneous value, and its scale."""
     key = []
     for sh in volume_shapes(scene):
         p = mi.traverse(sh.interior_medium())
-        data = [p[k].array.index if isinstance(p[k], mi.TensorXf) else tuple(np.array(p[k]).ravel().tolist())
+        data = [HeldArray(p[k].array) if isinstance(p[k], mi.TensorXf) else tuple(np.array(p[k]).ravel().tolist())
                 for k in ("sigma_t.data", "sigma_t.value.value") if k in p]
         key.append((tuple(sh.bbox().min), tuple(sh.bbox().max), tuple(data),
                     float(p["scale"]) if "scale" in p else 1.0))

@@ -62,7 +62,7 @@ from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier, voxel_values
-from rcq.volume.grid import Grid, check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
+from rcq.volume.grid import Grid, HeldArray, check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
 from rcq.volume.lookup import PAD, DataLookup, fold_padding
 from rcq.volume.preintegrate import make_table
 
@@ -274,8 +274,8 @@ def colour_bound(plan: MarchPlan, lights, environment: float = 0.0) -> float:
     return top * (v(opts.ambient) + v(opts.diffuse) * E) + v(opts.specular) * E
 
 
-#: an envmap's largest texel by its data array's JIT index (the last one asked)
-_ENV_MAX: dict[int, float] = {}
+#: an envmap's largest texel by its data array (rcq.volume.grid.HeldArray; the last one asked)
+_ENV_MAX: dict = {}
 
 
 def environment_bound(scene) -> float:
@@ -293,11 +293,11 @@ def environment_bound(scene) -> float:
         return float(np.max(np.asarray(params["radiance.value"], np.float64)))
     if {"data", "scale"} <= keys:
         data = params["data"]  # the texels' largest, once per data array (a render each frame would copy them)
-        top = _ENV_MAX.get(data.array.index)
+        top = _ENV_MAX.get(HeldArray(data.array))  # held: a freed array's index names the next one made
         if top is None:
             top = float(dr.max(data.array)[0]) if dr.width(data.array) else 0.0
             _ENV_MAX.clear()
-            _ENV_MAX[data.array.index] = top
+            _ENV_MAX[HeldArray(data.array)] = top
         return top * float(np.max(np.asarray(params["scale"])))
     n = 64
     u, v = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n)
@@ -512,7 +512,7 @@ class VolumeRenderer:
         boxes = tuple(tuple(float(c) for c in (*sh.bbox().min, *sh.bbox().max)) for sh in shapes)
         key = (id(scene), tuple(tuple(np.array(t, dtype=np.float64).ravel().tolist())  # a Float or an rgb
                                 if dr.width(t) == 1 and not isinstance(t, mi.TensorXf)
-                                else t.array.index for t in tensors), constants, boxes)
+                                else HeldArray(t.array) for t in tensors), constants, boxes)
         if self._grid is not None and key != self._grid_key and key[0] != self._grid_key[0]:
             # another scene: the current one's state is kept aside, the other's taken back if it is unchanged
             other, self._other_scene = self._other_scene, (self._grid_key, self._scene_state())

@@ -24,6 +24,29 @@ from rcq.errors import SceneError
 from rcq.volume.placement import grid_to_local
 
 
+class HeldArray:
+    """A Dr.Jit array known by its JIT index, and kept: Dr.Jit hands out the indices of freed arrays again
+    (the last freed first), so an index alone, once its array is freed, may name the next array made (new
+    grid data assigned through ``mi.traverse`` got the index of the data last rendered, whose image was then
+    rendered again). Held, the index names this array for as long as the key that holds it is kept. Equal
+    when the indices are."""
+
+    __slots__ = ("array", "index")
+
+    def __init__(self, array):
+        self.array = dr.detach(array)  # the same JIT variable, without its AD graph
+        self.index = self.array.index
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, HeldArray) and other.index == self.index
+
+    def __hash__(self) -> int:
+        return hash(self.index)
+
+    def __repr__(self) -> str:
+        return f"HeldArray(index={self.index})"
+
+
 @dataclass
 class Grid:
     """One scene volume: data, placement and medium parameters."""

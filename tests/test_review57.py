@@ -1,0 +1,54 @@
+"""Review 57: users' own volume data handed to rcq from Python (arrays, tensors, ``Scan``) and from files."""
+
+import mitsuba as mi
+import numpy as np
+
+T = mi.ScalarTransform4f
+
+
+def _grid(k: float = 1.0):
+    rng = np.random.default_rng(3)
+    g = np.zeros((8, 10, 12), np.float32)
+    g[2:6, 2:8, 3:10] = rng.random((4, 6, 7)) * 2 * k
+    return g
+
+
+def _scene(integrator, data):
+    med = {"type": "heterogeneous", "albedo": 0.0,
+           "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                       "to_world": T().translate([-1, -1, -1]).scale(2)}}
+    return mi.load_dict({"type": "scene", "integrator": integrator, "med": med,
+                         "env": {"type": "constant", "radiance": 1.0},
+                         "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "med"}},
+                         "sensor": {"type": "perspective", "fov": 40,
+                                    "to_world": T().look_at(origin=[0.3, 0.4, 4], target=[0, 0, 0], up=[0, 1, 0]),
+                                    "film": {"type": "hdrfilm", "width": 16, "height": 16,
+                                             "rfilter": {"type": "box"}}}})
+
+
+def _render(scene):
+    return np.array(mi.render(scene, spp=1, seed=1), dtype=np.float64)[..., :3]
+
+
+def test_new_grid_data_whose_jit_index_is_recycled_is_rendered_not_the_old():
+    """A user tries grids in turn through ``mi.traverse``, putting the first one back after each:
+    ``params[key] = b; params.update(); mi.render(scene); params[key] = mi.TensorXf(a); params.update()``,
+    ``b`` a NumPy array. Dr.Jit hands out the JIT indices of freed arrays again (last freed, first reused):
+    a new ``b`` got the index of the data last rendered, which the assignment of ``a`` had freed, and raycast
+    (and rcq_exact, changed alike) knew their data by that index alone. Before: the third try's image was
+    the second's, silently (max difference to a fresh scene of its data: 0.47; in a longer session of
+    tries, a grid holding NaN that got a recycled index rendered as the old data, not refused). Now the
+    integrators keep the arrays they read, so that an index cannot be handed out again while it names their
+    data: each render equals the fresh scene's (max difference 0)."""
+    scene = _scene({"type": "raycast"}, _grid())
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    _render(scene)
+    for k in (3.0, 0.5, 2.0, 4.0, 1.2, 0.7):
+        params[key] = _grid(k)[..., None]
+        params.update()
+        img = _render(scene)
+        fresh = _render(_scene({"type": "raycast"}, _grid(k)))
+        assert np.abs(img - fresh).max() < 1e-6, (k, np.abs(img - fresh).max())
+        params[key] = mi.TensorXf(_grid(1.5)[..., None])  # frees the array last rendered
+        params.update()
