@@ -1,5 +1,7 @@
 """Review 57: users' own volume data handed to rcq from Python (arrays, tensors, ``Scan``) and from files."""
 
+import re
+
 import mitsuba as mi
 import numpy as np
 
@@ -52,3 +54,42 @@ def test_new_grid_data_whose_jit_index_is_recycled_is_rendered_not_the_old():
         assert np.abs(img - fresh).max() < 1e-6, (k, np.abs(img - fresh).max())
         params[key] = mi.TensorXf(_grid(1.5)[..., None])  # frees the array last rendered
         params.update()
+
+
+def test_a_scan_built_from_python_takes_array_likes_and_names_a_wrong_geometry():
+    """A user builds ``rcq.io.readers.Scan(data=..., spacing=..., origin=..., direction=...)`` from Python
+    and hands it to ``rcq.scan.prepare``. Before: voxels given as a list of lists or an ``mi.TensorXf``
+    raised ``AttributeError: 'list' object has no attribute 'ndim'`` (``'TensorXf' object has no attribute
+    'size'``); a spacing of two numbers ``ValueError: cannot reshape array of size 2 into shape (3,)``; a
+    zero direction matrix rendered into Mitsuba's ``invalid lookat transformation`` naming a temporary
+    scene file, and a repeated axis into "the gridvolume's bounding box ... is flat". Now array-likes are
+    read as arrays (the list and the tensor give the NumPy array's image: max difference 0), one spacing
+    number is isotropic, and a wrong geometry is a SceneError naming the parameter."""
+    import rcq.scan as S
+    from rcq.errors import SceneError
+    from rcq.io.readers import Scan
+
+    g = _grid(40.0)
+
+    def image(data, **geometry):
+        scan = Scan(data=data, **{"spacing": (1, 1, 1), "origin": (0, 0, 0), "direction": np.eye(3), **geometry},
+                    source="mine")
+        return S.render_scan(S.prepare(scan, res=16))
+
+    ref = image(g)
+    assert ref[..., :3].std() > 1e-3
+    assert np.abs(image(g.tolist()) - ref).max() == 0
+    assert np.abs(image(mi.TensorXf(g)) - ref).max() == 0
+    assert np.abs(image(g, spacing=1.0) - ref).max() == 0
+    for geometry, said in (({"spacing": (1, 2)}, "'spacing' must be one number or three \\(x, y, z\\)"),
+                           ({"origin": (0, 0)}, "'origin' must be three numbers"),
+                           ({"direction": np.eye(2)}, "'direction' must be a 3x3 matrix"),
+                           ({"direction": np.zeros((3, 3))}, "axis directions .* are not independent"),
+                           ({"direction": np.array([[1, 1, 0], [0, 0, 0], [0, 0, 1.0]])}, "not independent")):
+        try:
+            Scan(data=g, **{"spacing": (1, 1, 1), "origin": (0, 0, 0), "direction": np.eye(3), **geometry},
+                 source="mine")
+        except SceneError as exc:
+            assert re.search(said, str(exc)) and "'mine'" in str(exc), str(exc)
+        else:
+            raise AssertionError(f"{geometry} was accepted")

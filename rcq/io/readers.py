@@ -92,9 +92,27 @@ class Scan:
     padding: tuple | None = None
 
     def __post_init__(self):
-        self.spacing = np.asarray(self.spacing, dtype=np.float64).reshape(3)
-        self.origin = np.asarray(self.origin, dtype=np.float64).reshape(3)
-        self.direction = np.asarray(self.direction, dtype=np.float64).reshape(3, 3)
+        # from Python: a list, an mi.TensorXf or another array-like as the voxels, a tuple of the wrong length
+        # as the geometry (before: AttributeError 'list' object has no attribute 'ndim', ValueError 'cannot
+        # reshape array of size 2 into shape (3,)')
+        if not isinstance(self.data, np.ndarray):
+            try:
+                self.data = np.asarray(self.data)
+            except (TypeError, ValueError) as exc:
+                raise SceneError(f"scan {self.source!r}: 'data' must be an array of voxels, (Z, Y, X) (got "
+                                 f"{type(self.data).__name__}: {exc})") from None
+        for name, shape in (("spacing", (3,)), ("origin", (3,)), ("direction", (3, 3))):
+            try:
+                value = np.asarray(getattr(self, name), dtype=np.float64)
+            except (TypeError, ValueError):
+                value = None
+            if value is not None and name == "spacing" and value.size == 1:  # one number: isotropic, as read_scan's
+                value = np.repeat(value.ravel(), 3)
+            if value is None or value.size != int(np.prod(shape)):
+                said = ("one number or three (x, y, z)" if name == "spacing" else "three numbers (x, y, z)"
+                        if shape == (3,) else "a 3x3 matrix whose column c is index axis c's direction")
+                raise SceneError(f"scan {self.source!r}: {name!r} must be {said} (got {getattr(self, name)!r})")
+            setattr(self, name, value.reshape(shape))
         if self.data.ndim != 3:
             raise SceneError(f"scan {self.source!r}: expected a 3D scalar volume, got an array of shape "
                              f"{self.data.shape}")
@@ -112,6 +130,11 @@ class Scan:
             raise SceneError(f"scan {self.source!r}: its placement must be finite numbers (got origin "
                              f"{self.origin.tolist()}, axis directions {self.direction.T.tolist()}): correct the "
                              "file's origin and directions (VTK: 'Origin', 'Direction'; NIfTI: the sform/qform)")
+        if not abs(np.linalg.det(self.direction)) > 1e-6 * float(np.prod(np.linalg.norm(self.direction, axis=0))):
+            # else Mitsuba's 'invalid lookat transformation' naming a temporary scene file, or a flat box
+            raise SceneError(f"scan {self.source!r}: its axis directions {self.direction.T.tolist()} are not "
+                             "independent (a zero or repeated axis; 'direction' column c is index axis c's): the "
+                             "grid has no volume")
         if self.data.dtype.kind in "fc":
             lo, hi = float(np.min(self.data)), float(np.max(self.data))  # NaN where any voxel is: no mask needed
             bad = False if np.isfinite(lo) and np.isfinite(hi) else ~np.isfinite(self.data)
