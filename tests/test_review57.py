@@ -93,3 +93,37 @@ def test_a_scan_built_from_python_takes_array_likes_and_names_a_wrong_geometry()
             assert re.search(said, str(exc)) and "'mine'" in str(exc), str(exc)
         else:
             raise AssertionError(f"{geometry} was accepted")
+
+
+def test_a_vol_file_with_a_box_of_its_own_read_as_a_scan_says_the_box_is_not_used(tmp_path):
+    """A user has a Mitsuba ``.vol`` whose header carries a box of its own (Mitsuba 0.6's files, or one
+    written for gridvolume's ``use_grid_bbox``): 12x10x8 voxels in (-0.5, -0.2, -0.3) .. (0.9, 0.4, 0.2),
+    and renders it with ``rcq render smoke.vol``. Mitsuba 3's gridvolume does not use that box unless
+    ``use_grid_bbox`` is set; rcq reads the voxels as 1 mm cubes. Before: silently, so the image was of a
+    12x10x8 mm box, not the file's 1.4 x 0.6 x 0.5 (aspect 1.5:1.25:1 against 2.8:1.2:1). Now a warning
+    names the box and the spacing that renders it (0.116667,0.06,0.0625); given that spacing, the scan's box is
+    the file's size and nothing is said; a file of Mitsuba 3's VolumeGrid.write (box [0, 1]^3) says
+    nothing either."""
+    import struct
+    import warnings
+
+    from rcq.io.readers import read_scan
+
+    g = _grid()
+    mi.VolumeGrid(g[..., None]).write(str(tmp_path / "plain.vol"))
+    head = (tmp_path / "plain.vol").read_bytes()
+    assert struct.unpack("<6f", head[24:48]) == (0, 0, 0, 1, 1, 1)
+    (tmp_path / "smoke.vol").write_bytes(head[:24] + struct.pack("<6f", -0.5, -0.2, -0.3, 0.9, 0.4, 0.2) + head[48:])
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        scan = read_scan(str(tmp_path / "smoke.vol"))
+        plain = read_scan(str(tmp_path / "plain.vol"))
+    text = [str(w.message) for w in said]
+    assert len(text) == 1 and "smoke.vol" in text[0] and "(-0.5, -0.2, -0.3) .. (0.9, 0.4, 0.2)" in text[0], text
+    assert "spacing 0.116667,0.06,0.0625" in text[0], text
+    assert np.array_equal(scan.data, g) and np.array_equal(plain.data, g)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        placed = read_scan(str(tmp_path / "smoke.vol"), spacing=(1.4 / 12, 0.06, 0.0625))
+    box = np.ptp(placed.corners(), axis=0)
+    assert np.allclose(box, [1.4, 0.6, 0.5]), box

@@ -29,7 +29,8 @@ a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       each frame placed and rescaled by its functional groups)
 ``.npy``              NumPy, indexed ``[x, y, z]`` like nibabel's arrays;
                       ``spacing`` (default 1 mm), origin 0, axes along RAS
-``.vol``              Mitsuba's grid (channel 0); ``spacing`` as for ``.npy``
+``.vol``              Mitsuba's grid (one channel; its header's box unused, as by Mitsuba 3's
+                      gridvolume, with a warning naming the spacing it gives); ``spacing`` as for ``.npy``
 anything else         raw: ``shape=(X, Y, Z)``, ``dtype``, ``byte_order``,
                       ``spacing``, ``offset`` (header bytes to skip); a ``.raw``
                       (``.zraw``) that a ``.mhd`` or ``.nhdr`` beside it names: read
@@ -1545,13 +1546,29 @@ def _plain(data: np.ndarray, source: str, fmt: str, spacing) -> Scan:
     return Scan(data=data, spacing=sp, origin=np.zeros(3), direction=np.eye(3), source=source, format=fmt)
 
 
-def _read_vol(path: str) -> np.ndarray:
+def _read_vol(path: str, spacing=None) -> np.ndarray:
+    import warnings
+
     from rcq.io.volfile import HEADER, check_vol
 
     x, y, z, c = check_vol(path)
     if c != 1:
         raise SceneError(f"scan {path!r}: a volume file of {c} channels; rcq renders one scalar channel "
                          "(write one channel, e.g. its magnitude)")
+    with open(path, "rb") as fh:
+        box = np.array(HEADER.unpack(fh.read(HEADER.size))[-6:], dtype=np.float64).reshape(2, 3)
+    size = box[1] - box[0]
+    if spacing is None and np.all(np.isfinite(box)) and np.all(size > 0) and not (
+            np.allclose(box[0], 0) and np.allclose(box[1], 1)):
+        # a box of its own (Mitsuba 0.6's files; gridvolume's use_grid_bbox): not the [0, 1]^3 that Mitsuba 3's
+        # VolumeGrid.write and rcq write, which place nothing; read without spacing, its voxels are 1 mm cubes
+        voxel = size / np.array([x, y, z], dtype=np.float64)
+        if not np.allclose(voxel, 1.0, rtol=1e-4):
+            warnings.warn(f"scan {path!r}: its header's bounding box ({', '.join(f'{v:.6g}' for v in box[0])}) .. "
+                          f"({', '.join(f'{v:.6g}' for v in box[1])}) is not "
+                          "used (as Mitsuba 3's gridvolume does not use it without use_grid_bbox): its voxels are "
+                          "read as 1 mm cubes; to render them at the box's size, give spacing "
+                          f"{','.join(f'{v:.6g}' for v in voxel)} (--spacing)", stacklevel=3)
     arr = np.fromfile(path, dtype="<f4", offset=HEADER.size).reshape(z, y, x, c)
     return arr[..., 0]
 
@@ -1908,7 +1925,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             raise SceneError(f"scan {path!r}: a .npy volume must be 3D, indexed [x, y, z] (got shape {arr.shape})")
         return _plain(np.ascontiguousarray(arr.transpose(2, 1, 0)), path, "npy", spacing)
     elif low.endswith(".vol"):
-        return _plain(_read_vol(path), path, "vol", spacing)
+        return _plain(_read_vol(path, spacing), path, "vol", spacing)
     else:
         return _plain(_read_raw(path, shape, dtype, byte_order, offset), path, "raw", spacing)
     if spacing is not None:
