@@ -4,6 +4,7 @@ import re
 
 import mitsuba as mi
 import numpy as np
+import pytest
 
 T = mi.ScalarTransform4f
 
@@ -64,7 +65,8 @@ def test_a_scan_built_from_python_takes_array_likes_and_names_a_wrong_geometry()
     zero direction matrix rendered into Mitsuba's ``invalid lookat transformation`` naming a temporary
     scene file, and a repeated axis into "the gridvolume's bounding box ... is flat". Now array-likes are
     read as arrays (the list and the tensor give the NumPy array's image: max difference 0), one spacing
-    number is isotropic, and a wrong geometry is a SceneError naming the parameter."""
+    number is isotropic, a (Z, Y, X, 1) tensor (as ``mi.traverse`` gives a grid) is its one channel (before:
+    "expected a 3D scalar volume"), and a wrong geometry is a SceneError naming the parameter."""
     import rcq.scan as S
     from rcq.errors import SceneError
     from rcq.io.readers import Scan
@@ -81,6 +83,9 @@ def test_a_scan_built_from_python_takes_array_likes_and_names_a_wrong_geometry()
     assert np.abs(image(g.tolist()) - ref).max() == 0
     assert np.abs(image(mi.TensorXf(g)) - ref).max() == 0
     assert np.abs(image(g, spacing=1.0) - ref).max() == 0
+    assert np.abs(image(mi.TensorXf(g[..., None])) - ref).max() == 0  # mi.traverse's (Z, Y, X, 1)
+    with pytest.raises(SceneError, match=r"shape \(8, 10, 12, 3\) \(a 4D array: \(Z, Y, X, 1\)"):
+        Scan(data=np.repeat(g[..., None], 3, axis=3), spacing=1, origin=(0, 0, 0), direction=np.eye(3))
     for geometry, said in (({"spacing": (1, 2)}, "'spacing' must be one number or three \\(x, y, z\\)"),
                            ({"origin": (0, 0)}, "'origin' must be three numbers"),
                            ({"direction": np.eye(2)}, "'direction' must be a 3x3 matrix"),

@@ -114,9 +114,13 @@ class Scan:
                         if shape == (3,) else "a 3x3 matrix whose column c is index axis c's direction")
                 raise SceneError(f"scan {self.source!r}: {name!r} must be {said} (got {getattr(self, name)!r})")
             setattr(self, name, value.reshape(shape))
+        if self.data.ndim == 4 and self.data.shape[3] == 1:  # (Z, Y, X, 1): Mitsuba's tensor of one channel
+            self.data = self.data[..., 0]
         if self.data.ndim != 3:
-            raise SceneError(f"scan {self.source!r}: expected a 3D scalar volume, got an array of shape "
-                             f"{self.data.shape}")
+            four = (" (a 4D array: (Z, Y, X, 1), one channel last as Mitsuba's grids hold it, is read; pick one "
+                    "channel or volume of the others, e.g. data[..., 0])") if self.data.ndim == 4 else ""
+            raise SceneError(f"scan {self.source!r}: expected a 3D scalar volume, (Z, Y, X), got an array of shape "
+                             f"{self.data.shape}{four}")
         if self.data.size == 0:
             raise SceneError(f"scan {self.source!r} holds no voxels (shape {self.data.shape})")
         if self.data.dtype.kind == "c":
