@@ -132,3 +132,35 @@ def test_a_vol_file_with_a_box_of_its_own_read_as_a_scan_says_the_box_is_not_use
         placed = read_scan(str(tmp_path / "smoke.vol"), spacing=(1.4 / 12, 0.06, 0.0625))
     box = np.ptp(placed.corners(), axis=0)
     assert np.allclose(box, [1.4, 0.6, 0.5]), box
+
+
+def test_data_that_float32_cannot_hold_apart_is_refused_naming_the_scan_not_the_tf(tmp_path):
+    """A user hands rcq float64 (or int64, uint64) data at a large offset, e.g. counts or timestamps
+    ``1e12 + 0..1000``, or values all below float32's normal range (``1e-40 * rand``), as a Scan from Python
+    or a .npy file. Mitsuba's grid is float32: 1e12 + 0..1000 becomes one or two values there. Before: the
+    preset's TF was refused, "control points 1 and 2 of 'color' (values 1000000000012.1 and
+    1000000000995.0) round to the same float32 value", naming points the user never wrote; uint64 data
+    near 2^63 (spread 2^40) rendered with its voxels off by up to 50 % of their range, silently. Now the scan
+    is refused, saying the spread, the float32 step there and what to do (subtract an offset; scale tiny
+    data); data float32 holds within half a step of 8 bits (1e5 + 0..10, 1e7 + integers) renders as
+    before."""
+    import rcq.scan as S
+    from rcq.errors import SceneError
+    from rcq.io.readers import Scan, read_scan
+
+    rng = np.random.default_rng(0)
+    cases = ((1e12 + rng.random((6, 7, 8)) * 1000, "float32, .*lie 6.55e\\+04 apart.*subtract an offset"),
+             ((10**12 + rng.integers(0, 1000, (6, 7, 8))).astype(np.int64), "subtract an offset"),
+             (2**63 + rng.integers(0, 2**40, (6, 7, 8), dtype=np.uint64), "subtract an offset"),
+             (rng.random((6, 7, 8)) * 1e-40, "below float32's normal range.*scale the data"))
+    for data, said in cases:
+        with pytest.raises(SceneError, match="scan 'mine': its values " + ("" if "normal" in said else "span ")):
+            Scan(data=data, spacing=1, origin=(0, 0, 0), direction=np.eye(3), source="mine")
+        with pytest.raises(SceneError, match=said):
+            Scan(data=data, spacing=1, origin=(0, 0, 0), direction=np.eye(3), source="mine")
+    np.save(tmp_path / "counts.npy", cases[0][0].transpose(2, 1, 0))  # a .npy is indexed [x, y, z]
+    with pytest.raises(SceneError, match="counts.npy': its values span"):
+        read_scan(str(tmp_path / "counts.npy"))
+    for data in (1e5 + rng.random((6, 7, 8)) * 10, (1e7 + rng.integers(0, 255, (6, 7, 8))).astype(np.float64)):
+        img = S.render_scan(S.prepare(Scan(data=data, spacing=1, origin=(0, 0, 0), direction=np.eye(3)), res=16))
+        assert np.isfinite(img).all() and img[..., :3].std() > 1e-3

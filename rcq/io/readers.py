@@ -158,6 +158,38 @@ class Scan:
                                  "interpolation takes (the difference of two voxels overflows): a 'no data' fill "
                                  "value such as float32's -3.4e38? Replace them first (e.g. "
                                  "numpy.where(numpy.abs(data) > 1e30, 0, data))")
+        self._check_float32()
+
+    def _check_float32(self) -> None:
+        """Refuse data that the float32 grid (Mitsuba's, and rcq's lookup) cannot hold apart: values whose
+        spread is small beside their magnitude (float64 or 64-bit integers at a large offset: 1e12 + 0..1000
+        becomes one or two float32 values), by more than half a step of 8 bits over their range, or all below
+        float32's normal range. Before, the TF made for it
+        was refused instead, naming control points the user never wrote."""
+        kind, size = self.data.dtype.kind, self.data.dtype.itemsize
+        if kind not in "iuf" or (kind in "iu" and size <= 2) or (kind == "f" and size <= 2):
+            return  # float32 holds every value of these (float16's smallest, 6e-8, is a normal float32)
+        lo, hi = float(np.min(self.data)), float(np.max(self.data))
+        top = max(abs(lo), abs(hi))
+        if 0 < top < float(np.finfo(np.float32).tiny):
+            raise SceneError(f"scan {self.source!r}: its values ({lo:.6g} to {hi:.6g}) lie below float32's normal "
+                             f"range ({np.finfo(np.float32).tiny:.3g}), the grid's type, where they lose their "
+                             "digits or become 0: scale the data first (e.g. data * 1e30, or data / data.max())")
+        ulp = float(np.spacing(np.float32(top)))
+        # the bound: half a step of rcq's coarsest storage (data_format="uint8", 255 steps over the range)
+        if hi <= lo or (kind == "f" and size == 4) or ulp / (hi - lo) < 1 / 255:  # errs by under that: no need
+            return
+        worst = 0.0
+        flat = self.data.reshape(self.data.shape[0], -1)
+        for z in range(0, flat.shape[0], 16):  # by slabs: no float32 copy of the whole grid at once
+            part = flat[z:z + 16].astype(np.float64)
+            worst = max(worst, float(np.max(np.abs(part.astype(np.float32).astype(np.float64) - part))))
+        if worst > (hi - lo) / 510:
+            raise SceneError(f"scan {self.source!r}: its values span {lo:.10g} to {hi:.10g}, a range too small "
+                             f"beside their magnitude for float32, the grid's type (its values there lie "
+                             f"{ulp:.3g} apart: voxels move by up to {worst:.3g}, {100 * worst / (hi - lo):.2g} % "
+                             "of the range, more than 8-bit storage errs by): subtract an offset first (e.g. "
+                             "data - data.min())")
 
     @property
     def shape_xyz(self) -> tuple[int, int, int]:
