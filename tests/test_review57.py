@@ -164,3 +164,30 @@ def test_data_that_float32_cannot_hold_apart_is_refused_naming_the_scan_not_the_
     for data in (1e5 + rng.random((6, 7, 8)) * 10, (1e7 + rng.integers(0, 255, (6, 7, 8))).astype(np.float64)):
         img = S.render_scan(S.prepare(Scan(data=data, spacing=1, origin=(0, 0, 0), direction=np.eye(3)), res=16))
         assert np.isfinite(img).all() and img[..., :3].std() > 1e-3
+
+
+def test_a_flat_box_in_a_vol_header_under_use_grid_bbox_is_named(tmp_path):
+    """A user's ``.vol`` has a header box of zeros (a writer that leaves it empty) and their XML sets
+    ``use_grid_bbox``, so Mitsuba maps the grid into that empty box. Before: "the gridvolume's bounding box
+    [0.0, 0.0, 0.0] .. [0.0, 0.0, 0.0] is flat or not finite: its 'to_world' is singular", though the
+    to_world was the identity. Now the message names the .vol header's box under use_grid_bbox too."""
+    import struct
+
+    from rcq.errors import SceneError
+    from rcq.io.scene import load_scene, render
+
+    mi.VolumeGrid(_grid()[..., None]).write(str(tmp_path / "g.vol"))
+    head = (tmp_path / "g.vol").read_bytes()
+    (tmp_path / "g.vol").write_bytes(head[:24] + struct.pack("<6f", 0, 0, 0, 0, 0, 0) + head[48:])
+    (tmp_path / "s.xml").write_text(
+        '<scene version="3.0.0"><integrator type="raycast"/>'
+        '<sensor type="perspective"><film type="hdrfilm"><integer name="width" value="8"/>'
+        '<integer name="height" value="8"/></film></sensor>'
+        '<shape type="cube"><bsdf type="null"/><medium type="heterogeneous" name="interior">'
+        '<volume type="gridvolume" name="sigma_t"><string name="filename" value="g.vol"/>'
+        '<boolean name="use_grid_bbox" value="true"/></volume></medium></shape></scene>')
+    with pytest.raises(Exception) as err:
+        render(load_scene(str(tmp_path / "s.xml")), spp=1)
+    chain = [err.value, err.value.__cause__]
+    assert any(isinstance(e, SceneError) and "(with use_grid_bbox) the box in its .vol file's header is flat"
+               in str(e) for e in chain), repr(err.value)

@@ -151,7 +151,8 @@ def grid_to_local(params, key: str = "sigma_t.data") -> np.ndarray:
     centre, half = (lo + hi) / 2, (hi - lo) / 2
     if not (np.all(np.isfinite(half)) and np.all(half > 0)):
         raise SceneError(f"the gridvolume's bounding box {lo.tolist()} .. {hi.tolist()} is flat or not "
-                         "finite: its 'to_world' is singular")
+                         "finite: its 'to_world' is singular, or (with use_grid_bbox) the box in its .vol file's "
+                         "header is flat")
     rows = {}
     # resume_grad: mi.render runs integrators with gradients suspended, and rcq reads its grid there;
     # isolate_grad: the probe's traversals touch nothing the caller has queued
