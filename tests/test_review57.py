@@ -191,3 +191,29 @@ def test_a_flat_box_in_a_vol_header_under_use_grid_bbox_is_named(tmp_path):
     chain = [err.value, err.value.__cause__]
     assert any(isinstance(e, SceneError) and "(with use_grid_bbox) the box in its .vol file's header is flat"
                in str(e) for e in chain), repr(err.value)
+
+
+def test_a_scan_path_given_as_a_pathlib_path_is_read(tmp_path):
+    """A Python user writes ``rcq.scan.prepare(pathlib.Path("ct.npy"))`` (or ``read_scan(Path)``), as
+    pathlib code does. Before: ``AttributeError: 'PosixPath' object has no attribute 'rpartition'`` for
+    every format (and a bytes path ``TypeError: a bytes-like object is required, not 'str'``). Now a
+    ``Path`` or bytes path is read as its string (the same voxels, source the path's text), and anything
+    else is a SceneError naming what a path must be."""
+    import pathlib
+
+    import rcq.scan as S
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    g = _grid(40.0)
+    np.save(tmp_path / "mine.npy", g.transpose(2, 1, 0))
+    mi.VolumeGrid(g[..., None]).write(str(tmp_path / "mine.vol"))
+    for name in ("mine.npy", "mine.vol"):
+        path = pathlib.Path(tmp_path / name)
+        scan = read_scan(path)
+        assert np.array_equal(scan.data, g) and scan.source == str(path)
+        assert np.array_equal(read_scan(bytes(path)).data, g)
+    prep = S.prepare(pathlib.Path(tmp_path / "mine.npy"), res=8)
+    assert prep.scan.data.shape == g.shape
+    with pytest.raises(SceneError, match="the path must be a file or folder name .* got int 5"):
+        read_scan(5)

@@ -1838,6 +1838,11 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         volume: which volume (0 to N-1) of a 4D NIfTI, NRRD or MetaImage
             file (a time series) to read; required where it holds several.
     """
+    try:  # a pathlib.Path or bytes from Python (before: AttributeError 'PosixPath' object has no attribute ...)
+        path = os.fsdecode(os.fspath(path))
+    except TypeError:
+        raise SceneError(f"scan: the path must be a file or folder name (a str or os.PathLike), got "
+                         f"{type(path).__name__} {path!r}") from None
     path, array = _vtk_array(path)  # FILE.vti#NAME: one array of several
     if not os.path.exists(path):
         raise SceneError(f"scan {path!r} does not exist")
