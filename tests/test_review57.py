@@ -198,7 +198,8 @@ def test_a_scan_path_given_as_a_pathlib_path_is_read(tmp_path):
     pathlib code does. Before: ``AttributeError: 'PosixPath' object has no attribute 'rpartition'`` for
     every format (and a bytes path ``TypeError: a bytes-like object is required, not 'str'``). Now a
     ``Path`` or bytes path is read as its string (the same voxels, source the path's text), and anything
-    else is a SceneError naming what a path must be."""
+    else is a SceneError naming what a path must be; ``rcq.io.scene.load_scene`` takes a ``Path`` as well
+    (before: ``TypeError: load_file(): incompatible function arguments``)."""
     import pathlib
 
     import rcq.scan as S
@@ -217,3 +218,7 @@ def test_a_scan_path_given_as_a_pathlib_path_is_read(tmp_path):
     assert prep.scan.data.shape == g.shape
     with pytest.raises(SceneError, match="the path must be a file or folder name .* got int 5"):
         read_scan(5)
+    from rcq.io.scene import load_scene
+
+    xml = S.write(prep, str(tmp_path / "mine.xml"))
+    assert load_scene(pathlib.Path(xml)).integrator() is not None  # before: load_file(): incompatible arguments

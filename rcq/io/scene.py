@@ -236,6 +236,7 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     itself (its crop window scaled with it)."""
     from rcq.io.volfile import check_vol
 
+    path = os.fsdecode(os.fspath(path))  # a pathlib.Path from Python (mi.load_file takes a str only)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     check_defines(path, defines)
     vols = volume_files(path, defines)
