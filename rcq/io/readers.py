@@ -158,18 +158,21 @@ class Scan:
                                  "interpolation takes (the difference of two voxels overflows): a 'no data' fill "
                                  "value such as float32's -3.4e38? Replace them first (e.g. "
                                  "numpy.where(numpy.abs(data) > 1e30, 0, data))")
-        self._check_float32()
+            self._check_float32(lo, hi)
+        else:
+            self._check_float32()
 
-    def _check_float32(self) -> None:
+    def _check_float32(self, lo: float | None = None, hi: float | None = None) -> None:
         """Refuse data that the float32 grid (Mitsuba's, and rcq's lookup) cannot hold apart: values whose
         spread is small beside their magnitude (float64 or 64-bit integers at a large offset: 1e12 + 0..1000
         becomes one or two float32 values), by more than half a step of 8 bits over their range, or all below
-        float32's normal range. Before, the TF made for it
-        was refused instead, naming control points the user never wrote."""
+        float32's normal range. Before, the TF made for it was refused instead, naming control points the
+        user never wrote. ``lo``, ``hi``: the data's range, where known."""
         kind, size = self.data.dtype.kind, self.data.dtype.itemsize
         if kind not in "iuf" or (kind in "iu" and size <= 2) or (kind == "f" and size <= 2):
             return  # float32 holds every value of these (float16's smallest, 6e-8, is a normal float32)
-        lo, hi = float(np.min(self.data)), float(np.max(self.data))
+        if lo is None or hi is None:
+            lo, hi = float(np.min(self.data)), float(np.max(self.data))
         top = max(abs(lo), abs(hi))
         if 0 < top < float(np.finfo(np.float32).tiny):
             raise SceneError(f"scan {self.source!r}: its values ({lo:.6g} to {hi:.6g}) lie below float32's normal "
