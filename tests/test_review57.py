@@ -222,3 +222,18 @@ def test_a_scan_path_given_as_a_pathlib_path_is_read(tmp_path):
 
     xml = S.write(prep, str(tmp_path / "mine.xml"))
     assert load_scene(pathlib.Path(xml)).integrator() is not None  # before: load_file(): incompatible arguments
+
+
+def test_reader_options_given_with_a_scan_already_read_are_refused():
+    """A Python user passes a Scan they built and ``reader={"spacing": (0.5, 0.5, 2)}`` to
+    ``rcq.scan.prepare``, expecting the spacing applied. Before: the reader options were dropped silently
+    (the scan rendered at its own 1 mm spacing). Now an OptionError names 'reader' and says to set the
+    Scan's own fields."""
+    import rcq.scan as S
+    from rcq.errors import OptionError
+    from rcq.io.readers import Scan
+
+    scan = Scan(data=_grid(40.0), spacing=1, origin=(0, 0, 0), direction=np.eye(3))
+    with pytest.raises(OptionError, match="'reader' \\('spacing'\\) reads a scan from a path.*Scan\\(..., spacing"):
+        S.prepare(scan, res=8, reader={"spacing": (0.5, 0.5, 2)})
+    assert S.prepare(scan, res=8, reader={}).scan is scan

@@ -58,6 +58,9 @@ def prepare(scan, *, preset: str = "auto", view: str | None = None, azimuth: flo
     """Read ``scan`` (a path or a :class:`~rcq.io.readers.Scan`), resolve ``preset`` against its data, check."""
     if not isinstance(scan, Scan):
         scan = read_scan(scan, **(reader or {}))
+    elif reader:  # read_scan's options for a scan already read: dropped, silently, before
+        raise OptionError(f"prepare: 'reader' ({', '.join(map(repr, reader))}) reads a scan from a path; this "
+                          "scan is a Scan already: set its own fields (e.g. Scan(..., spacing=...)) instead")
     p = presets.load(preset, scan.data, scan.padding)
     tf, info = presets.resolve(p, scan.data, scan.padding)
     az, el = view_angles(view, azimuth, elevation)
