@@ -29,7 +29,8 @@ a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       each frame placed and rescaled by its functional groups)
 ``.npy``              NumPy, indexed ``[x, y, z]`` like nibabel's arrays;
                       ``spacing`` (default 1 mm), origin 0, axes along RAS
-``.vol``              Mitsuba's grid (channel 0); ``spacing`` as for ``.npy``
+``.vol``              Mitsuba's grid (one channel; its header's box unused, as by Mitsuba 3's
+                      gridvolume, with a warning naming the spacing it gives); ``spacing`` as for ``.npy``
 anything else         raw: ``shape=(X, Y, Z)``, ``dtype``, ``byte_order``,
                       ``spacing``, ``offset`` (header bytes to skip); a ``.raw``
                       (``.zraw``) that a ``.mhd`` or ``.nhdr`` beside it names: read
@@ -92,12 +93,34 @@ class Scan:
     padding: tuple | None = None
 
     def __post_init__(self):
-        self.spacing = np.asarray(self.spacing, dtype=np.float64).reshape(3)
-        self.origin = np.asarray(self.origin, dtype=np.float64).reshape(3)
-        self.direction = np.asarray(self.direction, dtype=np.float64).reshape(3, 3)
+        # from Python: a list, an mi.TensorXf or another array-like as the voxels, a tuple of the wrong length
+        # as the geometry (before: AttributeError 'list' object has no attribute 'ndim', ValueError 'cannot
+        # reshape array of size 2 into shape (3,)')
+        if not isinstance(self.data, np.ndarray):
+            try:
+                self.data = np.asarray(self.data)
+            except (TypeError, ValueError) as exc:
+                raise SceneError(f"scan {self.source!r}: 'data' must be an array of voxels, (Z, Y, X) (got "
+                                 f"{type(self.data).__name__}: {exc})") from None
+        for name, shape in (("spacing", (3,)), ("origin", (3,)), ("direction", (3, 3))):
+            try:
+                value = np.asarray(getattr(self, name), dtype=np.float64)
+            except (TypeError, ValueError):
+                value = None
+            if value is not None and name == "spacing" and value.size == 1:  # one number: isotropic, as read_scan's
+                value = np.repeat(value.ravel(), 3)
+            if value is None or value.size != int(np.prod(shape)):
+                said = ("one number or three (x, y, z)" if name == "spacing" else "three numbers (x, y, z)"
+                        if shape == (3,) else "a 3x3 matrix whose column c is index axis c's direction")
+                raise SceneError(f"scan {self.source!r}: {name!r} must be {said} (got {getattr(self, name)!r})")
+            setattr(self, name, value.reshape(shape))
+        if self.data.ndim == 4 and self.data.shape[3] == 1:  # (Z, Y, X, 1): Mitsuba's tensor of one channel
+            self.data = self.data[..., 0]
         if self.data.ndim != 3:
-            raise SceneError(f"scan {self.source!r}: expected a 3D scalar volume, got an array of shape "
-                             f"{self.data.shape}")
+            four = (" (a 4D array: (Z, Y, X, 1), one channel last as Mitsuba's grids hold it, is read; pick one "
+                    "channel or volume of the others, e.g. data[..., 0])") if self.data.ndim == 4 else ""
+            raise SceneError(f"scan {self.source!r}: expected a 3D scalar volume, (Z, Y, X), got an array of shape "
+                             f"{self.data.shape}{four}")
         if self.data.size == 0:
             raise SceneError(f"scan {self.source!r} holds no voxels (shape {self.data.shape})")
         if self.data.dtype.kind == "c":
@@ -112,6 +135,11 @@ class Scan:
             raise SceneError(f"scan {self.source!r}: its placement must be finite numbers (got origin "
                              f"{self.origin.tolist()}, axis directions {self.direction.T.tolist()}): correct the "
                              "file's origin and directions (VTK: 'Origin', 'Direction'; NIfTI: the sform/qform)")
+        if not abs(np.linalg.det(self.direction)) > 1e-6 * float(np.prod(np.linalg.norm(self.direction, axis=0))):
+            # else Mitsuba's 'invalid lookat transformation' naming a temporary scene file, or a flat box
+            raise SceneError(f"scan {self.source!r}: its axis directions {self.direction.T.tolist()} are not "
+                             "independent (a zero or repeated axis; 'direction' column c is index axis c's): the "
+                             "grid has no volume")
         if self.data.dtype.kind in "fc":
             lo, hi = float(np.min(self.data)), float(np.max(self.data))  # NaN where any voxel is: no mask needed
             bad = False if np.isfinite(lo) and np.isfinite(hi) else ~np.isfinite(self.data)
@@ -130,6 +158,41 @@ class Scan:
                                  "interpolation takes (the difference of two voxels overflows): a 'no data' fill "
                                  "value such as float32's -3.4e38? Replace them first (e.g. "
                                  "numpy.where(numpy.abs(data) > 1e30, 0, data))")
+            self._check_float32(lo, hi)
+        else:
+            self._check_float32()
+
+    def _check_float32(self, lo: float | None = None, hi: float | None = None) -> None:
+        """Refuse data that the float32 grid (Mitsuba's, and rcq's lookup) cannot hold apart: values whose
+        spread is small beside their magnitude (float64 or 64-bit integers at a large offset: 1e12 + 0..1000
+        becomes one or two float32 values), by more than half a step of 8 bits over their range, or all below
+        float32's normal range. Before, the TF made for it was refused instead, naming control points the
+        user never wrote. ``lo``, ``hi``: the data's range, where known."""
+        kind, size = self.data.dtype.kind, self.data.dtype.itemsize
+        if kind not in "iuf" or (kind in "iu" and size <= 2) or (kind == "f" and size <= 2):
+            return  # float32 holds every value of these (float16's smallest, 6e-8, is a normal float32)
+        if lo is None or hi is None:
+            lo, hi = float(np.min(self.data)), float(np.max(self.data))
+        top = max(abs(lo), abs(hi))
+        if 0 < top < float(np.finfo(np.float32).tiny):
+            raise SceneError(f"scan {self.source!r}: its values ({lo:.6g} to {hi:.6g}) lie below float32's normal "
+                             f"range ({np.finfo(np.float32).tiny:.3g}), the grid's type, where they lose their "
+                             "digits or become 0: scale the data first (e.g. data * 1e30, or data / data.max())")
+        ulp = float(np.spacing(np.float32(top)))
+        # the bound: half a step of rcq's coarsest storage (data_format="uint8", 255 steps over the range)
+        if hi <= lo or (kind == "f" and size == 4) or ulp / (hi - lo) < 1 / 255:  # errs by under that: no need
+            return
+        worst = 0.0
+        flat = self.data.reshape(self.data.shape[0], -1)
+        for z in range(0, flat.shape[0], 16):  # by slabs: no float32 copy of the whole grid at once
+            part = flat[z:z + 16].astype(np.float64)
+            worst = max(worst, float(np.max(np.abs(part.astype(np.float32).astype(np.float64) - part))))
+        if worst > (hi - lo) / 510:
+            raise SceneError(f"scan {self.source!r}: its values span {lo:.10g} to {hi:.10g}, a range too small "
+                             f"beside their magnitude for float32, the grid's type (its values there lie "
+                             f"{ulp:.3g} apart: voxels move by up to {worst:.3g}, {100 * worst / (hi - lo):.2g} % "
+                             "of the range, more than 8-bit storage errs by): subtract an offset first (e.g. "
+                             "data - data.min())")
 
     @property
     def shape_xyz(self) -> tuple[int, int, int]:
@@ -1522,13 +1585,29 @@ def _plain(data: np.ndarray, source: str, fmt: str, spacing) -> Scan:
     return Scan(data=data, spacing=sp, origin=np.zeros(3), direction=np.eye(3), source=source, format=fmt)
 
 
-def _read_vol(path: str) -> np.ndarray:
+def _read_vol(path: str, spacing=None) -> np.ndarray:
+    import warnings
+
     from rcq.io.volfile import HEADER, check_vol
 
     x, y, z, c = check_vol(path)
     if c != 1:
         raise SceneError(f"scan {path!r}: a volume file of {c} channels; rcq renders one scalar channel "
                          "(write one channel, e.g. its magnitude)")
+    with open(path, "rb") as fh:
+        box = np.array(HEADER.unpack(fh.read(HEADER.size))[-6:], dtype=np.float64).reshape(2, 3)
+    size = box[1] - box[0]
+    if spacing is None and np.all(np.isfinite(box)) and np.all(size > 0) and not (
+            np.allclose(box[0], 0) and np.allclose(box[1], 1)):
+        # a box of its own (Mitsuba 0.6's files; gridvolume's use_grid_bbox): not the [0, 1]^3 that Mitsuba 3's
+        # VolumeGrid.write and rcq write, which place nothing; read without spacing, its voxels are 1 mm cubes
+        voxel = size / np.array([x, y, z], dtype=np.float64)
+        if not np.allclose(voxel, 1.0, rtol=1e-4):
+            warnings.warn(f"scan {path!r}: its header's bounding box ({', '.join(f'{v:.6g}' for v in box[0])}) .. "
+                          f"({', '.join(f'{v:.6g}' for v in box[1])}) is not "
+                          "used (as Mitsuba 3's gridvolume does not use it without use_grid_bbox): its voxels are "
+                          "read as 1 mm cubes; to render them at the box's size, give spacing "
+                          f"{','.join(f'{v:.6g}' for v in voxel)} (--spacing)", stacklevel=3)
     arr = np.fromfile(path, dtype="<f4", offset=HEADER.size).reshape(z, y, x, c)
     return arr[..., 0]
 
@@ -1762,6 +1841,11 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         volume: which volume (0 to N-1) of a 4D NIfTI, NRRD or MetaImage
             file (a time series) to read; required where it holds several.
     """
+    try:  # a pathlib.Path or bytes from Python (before: AttributeError 'PosixPath' object has no attribute ...)
+        path = os.fsdecode(os.fspath(path))
+    except TypeError:
+        raise SceneError(f"scan: the path must be a file or folder name (a str or os.PathLike), got "
+                         f"{type(path).__name__} {path!r}") from None
     path, array = _vtk_array(path)  # FILE.vti#NAME: one array of several
     if not os.path.exists(path):
         raise SceneError(f"scan {path!r} does not exist")
@@ -1885,7 +1969,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             raise SceneError(f"scan {path!r}: a .npy volume must be 3D, indexed [x, y, z] (got shape {arr.shape})")
         return _plain(np.ascontiguousarray(arr.transpose(2, 1, 0)), path, "npy", spacing)
     elif low.endswith(".vol"):
-        return _plain(_read_vol(path), path, "vol", spacing)
+        return _plain(_read_vol(path, spacing), path, "vol", spacing)
     else:
         return _plain(_read_raw(path, shape, dtype, byte_order, offset), path, "raw", spacing)
     if spacing is not None:
