@@ -87,3 +87,87 @@ def test_a_grid_with_only_an_inf_or_only_a_minus_inf_is_refused_as_before():
             gridmod._check_finite(data)
     gridmod._check_finite(np.array([[[big, -big, 0.0]]], np.float32))  # finite: no error
     gridmod._check_finite(np.zeros((0, 2, 2), np.float32))
+
+
+_TFS = {
+    "thin window": ("window", (49.5, 50.5, (1, 0.85, 0.6), 0.9), (0.0, 100.0)),
+    "window one ulp wide at 2^-2": ("window", (0.25, float(np.nextafter(np.float32(0.25), np.float32(1))),
+                                              (1, 1, 1), 1.0), (0.0, 1.0)),
+    "window of opacity 0": ("window", (0.3, 0.6, (1, 1, 1), 0.0), (0.0, 1.0)),
+    "window far from 0": ("window", (1e6, 1e6 + 1, (1, 1, 1), 1.0), (1e6 - 50, 1e6 + 50)),
+    "hump between zeros": ("linear", ([[0, 0, 0, 0, 0], [0.3, 0, 0, 0, 0], [0.4, 1, 0.5, 0.2, 0.7],
+                                       [0.5, 0, 1, 0, 0], [1, 1, 1, 1, 0]],), (0.0, 1.0)),
+    "opaque above a ramp": ("linear", ([[0, 0, 0, 0, 0], [0.5, 1, 1, 1, 1], [1, 1, 1, 1, 1]],), (-0.2, 1.2)),
+    "opaque below": ("linear", ([[0.2, 1, 0, 0, 0.5], [0.6, 0, 1, 0, 0]],), (0.0, 1.0)),
+    "all transparent": ("linear", ([[0, 0, 0, 0, 0], [1, 1, 1, 1, 0]],), (0.0, 1.0)),
+}
+
+
+def _tf(kind, args):
+    from rcq.optics.transfer import LinearTF, WindowTF
+
+    return WindowTF(*args) if kind == "window" else LinearTF(np.array(args[0], np.float64))
+
+
+def test_a_tf_has_opacity_zero_outside_its_support_at_every_float32_value_tried():
+    """The pre-integration table skips the sub-segments whose value lies outside the TF's opacity support:
+    that is exact only if the kernel's opacity is exactly 0 there. Checked on the kernel itself (TF.eval in
+    Dr.Jit) at the support's ends and their float32 neighbours, the control points and their neighbours,
+    and 4096 random values, for windows (one a single ulp wide, one of opacity 0) and piecewise-linear TFs
+    (zero ends, an opaque end that holds beyond its point, all transparent)."""
+    import mitsuba as mi
+
+    rng = np.random.default_rng(13)
+    for name, (kind, args, (lo_v, hi_v)) in _TFS.items():
+        tf = _tf(kind, args)
+        lo, hi = tf.opacity_support()
+        ends = [x for x in (lo, hi) if np.isfinite(x)]
+        if kind == "linear":
+            ends += list(tf.points[:, 0])
+        else:
+            ends += [tf.lo, tf.hi]
+        f32 = np.float32
+        probes = [np.nextafter(f32(e), f32(-np.inf)) for e in ends] + [f32(e) for e in ends] + \
+                 [np.nextafter(f32(e), f32(np.inf)) for e in ends]
+        probes = np.concatenate([np.array(probes, np.float32),
+                                 rng.uniform(lo_v, hi_v, 4096).astype(np.float32)])
+        _, alpha = tf.eval(mi.Float(probes))
+        alpha = np.array(alpha)
+        v = probes.astype(np.float64)
+        if kind == "linear":  # hi exclusive: from the point after the last opaque one, opacity 0
+            outside = (v < lo) | (v >= hi)
+        else:
+            outside = (v < lo) | (v > hi)
+        assert np.all(alpha[outside] == 0.0), (name, v[outside & (alpha != 0)])
+        if lo <= hi:  # the support is not empty: somewhere inside, the TF is not transparent
+            assert np.any(alpha[~outside] > 0.0), name
+
+
+def test_the_preintegration_table_skipping_transparent_sub_segments_is_the_same_bit_for_bit(monkeypatch):
+    """`order=preintegrated` with a thin window (the iso scene): each table entry took M = 64 TF evaluations,
+    nearly all outside the window; the table of the study's five rates took 16 s each under a load of 7
+    (the quick study's preintegration section 96 s); now the sub-segments that cannot reach the TF's opacity
+    are left out: 10 s for the whole section under the same load. The table is the same bit for bit as the
+    loop that takes every sub-segment (checked here on the TFs above, two step lengths, and data ranges
+    whose step puts entries exactly on the support's ends)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.volume import preintegrate as P
+
+    def table(tf, lo, hi, n, length, every):
+        if every:
+            monkeypatch.setattr(P, "_substeps_to_take", lambda tf, a, b, m: (mi.UInt32(0), m))
+        else:
+            monkeypatch.undo()
+        t = P.build_table(tf, lo, hi, n, length)
+        dr.eval(t)
+        return np.array(t)
+
+    for name, (kind, args, (lo, hi)) in _TFS.items():
+        tf = _tf(kind, args)
+        for n, length in ((101, 0.5), (64, 3.0)):  # n = 101 over [0, 1]: entries at 0.3, 0.4, 0.5 (the points)
+            a, b = table(tf, lo, hi, n, length, False), table(tf, lo, hi, n, length, True)
+            assert np.array_equal(a.view(np.uint32), b.view(np.uint32)), (name, n, length)
+            if name == "thin window":
+                assert np.count_nonzero(a) > 0

@@ -198,6 +198,21 @@ class LinearTF:
             out = np.where((lo <= xk) & (xk <= hi), np.maximum(out, ak), out)
         return out
 
+    def opacity_support(self) -> tuple[float, float]:
+        """``(lo, hi)``: :meth:`eval`'s opacity is exactly 0 at every float32 v < lo and v >= hi (the
+        pre-integration table skips its sub-segments there). Below the control point before the first
+        with a nonzero opacity, the segment selected has opacity 0 at both ends (slope 0); from the point
+        after the last such one on, too; the kernel compares v with the points' float32 values. ``(inf,
+        -inf)`` where every opacity is 0; -inf / inf where the end point's opacity holds beyond it."""
+        a = self.points[:, 4]
+        nz = np.flatnonzero(a > 0.0)
+        if nz.size == 0:
+            return math.inf, -math.inf
+        x = self.points[:, 0].astype(np.float32).astype(np.float64)
+        lo = -math.inf if nz[0] == 0 else float(x[nz[0] - 1])
+        hi = math.inf if nz[-1] == len(a) - 1 else float(x[nz[-1] + 1])
+        return lo, hi
+
     # -- kernel ------------------------------------------------------------
     def eval(self, v):
         """Dr.Jit: colour (``mi.Color3f``) and opacity (``mi.Float``) at ``v``."""
@@ -366,6 +381,14 @@ class WindowTF:
 
     def max_alpha_over(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         return np.where((hi >= self.lo) & (lo <= self.hi), self.alpha, 0.0)
+
+    def opacity_support(self) -> tuple[float, float]:
+        """``(lo, hi)``: :meth:`eval`'s opacity is exactly 0 at every float32 v < lo and v > hi (as
+        :meth:`LinearTF.opacity_support`, the kernel comparing with the ends' float32 values; a window of
+        opacity 0 has none)."""
+        if self.alpha <= 0.0:
+            return math.inf, -math.inf
+        return float(np.float32(self.lo)), float(np.float32(self.hi))
 
     def eval(self, v):
         op = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731

@@ -64,10 +64,10 @@ def build_table(tf, lo: float, hi: float, n: int, length_over_h: float, substeps
     # M sub-segments: plain float32 sums suffice (M <= a few hundred terms).
     tau = dr.zeros(mi.Float, n * n)
     C = dr.zeros(mi.Color3f, n * n)
-    k = mi.UInt32(0)
     inv_m = 1.0 / substeps
     tau_scale = op(length_over_h * inv_m)
-    while k < substeps:
+    k, k_end = _substeps_to_take(tf, s_f, s_b, substeps)
+    while k < k_end:
         u = (mi.Float(k) + 0.5) * inv_m
         color, alpha = classify(dr.fma(u, s_b - s_f, s_f))
         tau_k = neg_log1m(alpha) * tau_scale
@@ -78,6 +78,45 @@ def build_table(tf, lo: float, hi: float, n: int, length_over_h: float, substeps
     for c, val in enumerate((C[0], C[1], C[2], one_minus_exp(tau))):
         dr.scatter(flat, val, idx * 4 + c)
     return mi.TensorXf(flat, shape=(n, n, 4))
+
+
+def _substeps_to_take(tf, s_f, s_b, substeps: int):
+    """``(first, end)`` (``mi.UInt32`` per entry, or 0 and M): the sub-segments whose value can lie where the
+    TF's opacity is not 0 (its :meth:`~rcq.optics.transfer.LinearTF.opacity_support` [A, B]). The others
+    add exactly nothing: opacity 0 gives an optical depth of 0 (``neg_log1m(0) = 0``) and a colour weight
+    of ``one_minus_exp(0) = 0``, so C and tau keep their bits, and the table is the same bit for bit with
+    them left out. A thin window's table was M = 64 TF evaluations per entry, nearly all of them outside
+    the window (2048^2 entries for the iso scene's window: 16 s of a loaded machine per table, five per
+    rate sweep); an entry whose values cross the window now takes the few that reach it.
+
+    Sub-segment k lies at u_k = (k + 1/2)/M, its value s(u) = fma(u, s_b - s_f, s_f) in float32, within
+    2^-24 (|s| + |s_b - s_f|) <= 3 * 2^-24 * max(|s_f|, |s_b|) of the exact line: the range is widened by
+    tol = 2^-18 max(|s_f|, |s_b|) (64 times that) in value and by one sub-segment on each side (the
+    division's and the product's rounding, far below 1/M). An entry whose ends lie within tol of each other
+    takes all of them or none. The TF's own arrays (a differentiated TF, ``_ArrayTF``) keep every one: an
+    opacity 0 there still has a derivative."""
+    from rcq.optics.transfer import LinearTF, WindowTF
+
+    if type(tf) not in (LinearTF, WindowTF):
+        return mi.UInt32(0), substeps
+    lo, hi = tf.opacity_support()
+    if lo == -math.inf and hi == math.inf:
+        return mi.UInt32(0), substeps
+    if lo > hi:  # no opacity anywhere: every sub-segment adds nothing
+        return mi.UInt32(0), mi.UInt32(0)
+    A, B = dr.opaque(mi.Float, lo), dr.opaque(mi.Float, hi)
+    d = s_b - s_f
+    tol = dr.maximum(dr.abs(s_f), dr.abs(s_b)) * 2.0 ** -18 + 1e-30
+    flat = dr.abs(d) <= tol
+    inside = (s_f >= A - 2.0 * tol) & (s_f <= B + 2.0 * tol)
+    q_a, q_b = (A - tol - s_f) / d, (B + tol - s_f) / d
+    u_lo, u_hi = dr.minimum(q_a, q_b), dr.maximum(q_a, q_b)
+    m = float(substeps)
+    first = dr.clip(dr.floor(u_lo * m - 0.5) - 1.0, 0.0, m)
+    end = dr.clip(dr.ceil(u_hi * m - 0.5) + 2.0, 0.0, m)
+    first = dr.select(flat, 0.0, first)
+    end = dr.select(flat, dr.select(inside, m, 0.0), end)
+    return mi.UInt32(first), mi.UInt32(end)
 
 
 def segment_ref(tf, s_f: float, s_b: float, length_over_h: float, points: int = 20000):
