@@ -257,22 +257,48 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = 16):
     escaped &= biased
     which = np.unique(np.array(dr.select(escaped, current, -1)))
     names = [media[i].id() or f"medium {i}" for i in which if i >= 0]
-    hit = np.broadcast_to(np.array(escaped, bool), (H * sub * W * sub,))
-    # two rays of a pixel at least: a single one is a ray through a crack between a mesh's triangles (one of
-    # 16 x 16 x 16 rays from inside a cube), which volpath's own samples do not meet
-    count = hit.reshape(H, sub, W, sub).sum(axis=(1, 3))
-    return count >= min(2, sub * sub), names
+    hit = np.broadcast_to(np.array(escaped, bool), (H * sub * W * sub,)).reshape(H * sub, W * sub)
+    return _filter_reach(hit, sub, float(sensor.film().rfilter().radius())), names
+
+
+def _filter_reach(hit: np.ndarray, sub: int, radius: float) -> np.ndarray:
+    """The (H, W) pixels that the film's samples at the escaping probe rays ``hit`` (H sub, W sub) reach.
+    Mitsuba splats each sample into every pixel whose centre lies within the reconstruction filter's
+    ``radius`` (in pixels, per axis) of it: Mitsuba's default ``gaussian`` (radius 2) spreads an escaping
+    sample's 0 two pixels into the shape, and a pixel with part of its area beyond the shape's edge holds
+    escaping samples that its probe rays may not meet (both measured: a unit cube seen from z = 3 with the
+    cube's medium on the sensor, 16x16, 4 x 1024 spp, volpath with the sensor's medium against without it:
+    -0.3 % two pixels in under the gaussian, -7 % in the box filter's edge pixels 7 % of whose area misses the
+    cube, 0 elsewhere). So a probe ray reaches the pixels within ``radius`` plus one probe spacing (where the
+    escaping region may extend unseen) of it. A probe ray none of whose eight neighbours escapes is a ray
+    through a crack between a mesh's triangles (one of 16 x 16 x 16 rays from inside a cube), which volpath's
+    own samples do not meet: left out."""
+    if sub > 1 and hit.any():
+        p = np.pad(hit, 1)
+        near = np.zeros_like(hit)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if dy or dx:
+                    near |= p[1 + dy:p.shape[0] - 1 + dy, 1 + dx:p.shape[1] - 1 + dx]
+        hit = hit & near
+    H, W = hit.shape[0] // sub, hit.shape[1] // sub
+    reach = radius + 1.0 / sub + 1e-6
+
+    def band(n):  # (n, n sub): pixel i's centre within reach of fine ray k's film position
+        return (np.abs((np.arange(n * sub) + 0.5)[None, :] / sub - (np.arange(n) + 0.5)[:, None]) <= reach)
+
+    by, bx = band(H).astype(np.float32), band(W).astype(np.float32)
+    return (by @ hit.astype(np.float32) @ bx.T) > 0
 
 
 def sensor_medium_outside(scene) -> str | None:
     """The id of the first sensor's ``medium`` where the camera is outside every shape that holds it, else None (a
     homogeneous medium: volpath's is unbounded, raycast's ends at its shapes' box). With a heterogeneous one
-    volpath 3.9.1 is biased there beyond its escaping rays' 0 (:func:`volpath_escapes`): measured on a unit cube
-    seen from outside with the cube's medium on the sensor (32x32, 256 spp), the pixels whose rays all cross the
-    cube 0.3 to 1.3 % darker than raycast and than volpath itself with ``has_spectral_extinction=false`` (image
-    mean 0.7890 both, 0.5389 with the default); with it false, the pixels along the cube's edges 0.1 to 0.2 %
-    darker than volpath without the sensor's medium (16x16, 1024 spp), which compare's region test sees (p
-    0.0014 at 24x24)."""
+    volpath is unbiased where its rays meet the shape: the "0.3 to 1.3 % darker" measured there (review 44)
+    was its escaping samples' 0 splatted by the film's filter (Mitsuba's default gaussian reaches two pixels)
+    and the pixels part of whose area misses the shape, both now in :func:`volpath_escapes`'s pixels (review
+    55: volpath with the sensor's medium against without it on a view whose rays all meet the cube, -0.004 %,
+    z -0.04 at 16x16, 8 x 1024 spp)."""
     from rcq.march.extent import point_inside_shape, sensor_position
 
     sensor = scene.sensors()[0]
@@ -490,10 +516,10 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                  "shape: volpath's homogeneous medium is unbounded (it attenuates from the camera on and absorbs "
                  "every ray that meets no surface), raycast's ends at its shapes' box, so they disagree there by "
                  "model; remove the sensor's medium if the camera is not in it" if homogeneous else
-                 f"WARNING: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
-                 "3.9.1 darkens such a view beyond any pixels left out (measured: 0.3-1.3 % where the rays cross "
-                 "the shape; with has_spectral_extinction=false 0.1-0.2 % along its edges), so a FAIL here may "
-                 "be volpath's; remove the sensor's medium if the camera is not in it")
+                 f"NOTE: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
+                 "is unbiased where its rays meet the shape; the pixels its escaping samples reach (the film's "
+                 "filter spreads each over its radius) are left out above; remove the sensor's medium if the "
+                 "camera is not in it")
     verdict, t_img = agreement(rc_t, vp_t, alpha=0.01, floor=floor)
     t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()

@@ -1,0 +1,65 @@
+"""Review 55: ``rcq compare`` with a sensor's medium and the camera outside the medium's shape, and other
+geometry people write, checked against Mitsuba's ``volpath``."""
+
+import mitsuba as mi
+import numpy as np
+
+T = mi.ScalarTransform4f
+
+
+def _blob(n=16):
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, n)] * 3, indexing="ij")
+    return np.exp(-2 * (x * x + y * y + z * z)).astype(np.float32)[..., None]
+
+
+def _scene(integrator, sensor_medium=True, rfilter="box", res=16, fov=60, origin=(0, 0, 3)):
+    """A Gaussian blob (scale 3, albedo 0) in a cube on the grid's box [-1, 1]^3, a sky of 1, a camera at z = 3
+    outside the cube looking down -z (fov 60: the rays of the film's outer ring miss the cube)."""
+    med = {"type": "heterogeneous", "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_blob()),
+                                                "to_world": T().translate([-1, -1, -1]).scale(2)},
+           "scale": 3.0, "albedo": 0.0}
+    sensor = {"type": "perspective", "fov": fov,
+              "to_world": T().look_at(origin=list(origin), target=[0, 0, -1], up=[0, 1, 0]),
+              "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": rfilter}}}
+    if sensor_medium:
+        sensor["medium"] = {"type": "ref", "id": "med"}
+    return mi.load_dict({"type": "scene", "integrator": integrator, "med": med,
+                         "env": {"type": "constant", "radiance": 1.0},
+                         "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "med"}},
+                         "sensor": sensor})
+
+
+def _volpath(scene_kw, spp, seeds):
+    s = _scene({"type": "volpath", "max_depth": -1}, **scene_kw)
+    return np.mean([np.array(mi.render(s, spp=spp, seed=k), dtype=np.float64)[..., 0] for k in seeds], axis=0)
+
+
+def test_compare_leaves_out_every_pixel_that_volpaths_escaping_samples_reach():
+    """The sensor names the cube's medium, the camera outside the cube (z = 3, fov 60, 16x16). volpath renders
+    the samples whose rays miss the cube 0 (review 44), and Mitsuba's film splats each sample into the pixels
+    within its reconstruction filter's radius. Measured (volpath with the sensor's medium against without,
+    4 x 1024 spp): box filter, the ring of pixels 7 % of whose area misses the cube -7 % (z -11 to -52), 0
+    further in; Mitsuba's default gaussian (radius 2) -20 % one pixel in and -0.3 % two pixels in. Before:
+    :func:`volpath_escapes` took a pixel only where 2 of its 16 probe rays escape, so those pixels stayed in
+    compare's test, the cause of the "0.3-1.3 % darker" FAIL (`rcq compare` on review 44's scene: DISAGREE,
+    p(regions) 1e-20, max|t| 21.7). Now a probe ray reaches the pixels within the filter's radius plus one
+    probe spacing: the box filter's ring and the gaussian's two rings are left out, and volpath with the
+    sensor's medium matches volpath without it on the rest (measured -0.01 %, z -0.04 over a view whose rays
+    all meet the cube)."""
+    from rcq.analysis.compare import volpath_escapes
+
+    box, _ = volpath_escapes(_scene({"type": "raycast"}))
+    gauss, _ = volpath_escapes(_scene({"type": "raycast"}, rfilter="gaussian"))
+    rows = box.sum(axis=1)
+    assert rows[0] == rows[1] == 16 and rows[2] == 4 and rows[8] == 4, rows  # the 7 % ring is out
+    assert gauss.sum(axis=1)[2] == 16 and gauss.sum(axis=1)[8] == 6, gauss.sum(axis=1)  # a ring more
+    assert not volpath_escapes(_scene({"type": "raycast"}, fov=40))[0].any()  # every ray meets the cube
+    # volpath itself: the left-out ring is where it is dark, the rest is not biased
+    with_m = _volpath({"rfilter": "box"}, 256, (1, 2))
+    without = _volpath({"rfilter": "box", "sensor_medium": False}, 256, (3, 4))
+    ring = box & ~np.pad(np.ones((12, 12), bool), 2)  # the pixels the fix added (rows and columns 1, 14)
+    ring[[0, -1], :] = ring[:, [0, -1]] = False
+    assert ring.sum() == 52
+    assert with_m[ring].mean() < 0.96 * without[ring].mean()  # measured 0.93
+    rest = ~box
+    assert abs(with_m[rest].mean() / without[rest].mean() - 1) < 0.02  # 4 standard errors (0.5 % each)
