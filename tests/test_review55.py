@@ -63,3 +63,42 @@ def test_compare_leaves_out_every_pixel_that_volpaths_escaping_samples_reach():
     assert with_m[ring].mean() < 0.96 * without[ring].mean()  # measured 0.93
     rest = ~box
     assert abs(with_m[rest].mean() / without[rest].mean() - 1) < 0.02  # 4 standard errors (0.5 % each)
+
+
+def test_the_agreement_allows_for_the_pixel_correlation_of_a_wide_reconstruction_filter(tmp_path):
+    """A user's scene without an ``<rfilter>`` gets Mitsuba's default gaussian (radius 2): each sample splats
+    into 4x4 pixels, neighbouring pixels' noise is correlated (0.367 at one pixel), and a tile's summed noise
+    has up to 3.1 times the variance of its pixels' summed variances, which the region test took as
+    independent. Before: on noise of one expectation splatted as Mitsuba's film does (24x24, 6 against 4
+    batches) the region test failed 50 of 100 trials at level 0.01 (1 with the correction), and
+    ``rcq compare`` on review 44's scene (the camera outside the cube, the cube's medium on the sensor, no
+    rfilter), after the escapes fix above, still said DISAGREE (p(regions) 0.00093, a 3x3 tile's z 5.6).
+    Now :func:`pixel_correlation` reads the film's filter and the region test and the sum of t^2 allow for
+    it: that compare agrees (p(regions) 0.044), and a wrong raycast (opacity_correction=false,
+    samples_per_voxel=4) still fails (p(regions) 0)."""
+    import sys
+
+    from rcq.analysis.compare import pixel_correlation, run_compare
+    from rcq.analysis.stats import agreement
+
+    rf = mi.load_dict({"type": "gaussian"})
+    rho = pixel_correlation(rf)
+    assert rho is not None and abs(rho[1] - 0.367) < 0.005 and pixel_correlation(mi.load_dict({"type": "box"})) is None
+    H, sub = 24, 4
+    k = (np.arange(H * sub) + 0.5) / sub
+    w = np.asarray(rf.eval(mi.Float((k[None, :] - (np.arange(H) + 0.5)[:, None]).ravel().astype(np.float32))))
+    w = w.reshape(H, H * sub)
+    w /= w.sum(axis=1, keepdims=True)
+    rng = np.random.default_rng(5)
+    fails = {"independent": 0, "filter": 0}
+    for _ in range(40):
+        a, b = [np.array([w @ rng.standard_normal((H * sub, H * sub)) @ w.T for _ in range(n)]) for n in (6, 4)]
+        fails["independent"] += agreement(a, b, alpha=0.01)[0].p_region < 0.01
+        fails["filter"] += agreement(a, b, alpha=0.01, rho=rho)[0].p_region < 0.01
+    assert fails["independent"] >= 10 and fails["filter"] <= 3, fails
+    # the user's compare
+    sys.path.insert(0, __file__.rsplit("/", 1)[0])
+    from test_review44 import _xml
+
+    r = run_compare(_xml(tmp_path, "0,0,3", True), str(tmp_path / "out"), res=24, quick=True, progress=lambda s: None)
+    assert r["agreement"]["passed"], r["agreement"]

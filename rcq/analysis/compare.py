@@ -312,6 +312,23 @@ def sensor_medium_outside(scene) -> str | None:
     return m.id() or "(no id)"
 
 
+def pixel_correlation(rfilter, step: float = 1 / 512) -> tuple | None:
+    """The correlation of neighbouring pixels' noise along an axis (offsets 0, 1, 2, ...) that the film's
+    reconstruction filter ``rfilter`` puts there: Mitsuba splats each sample into every pixel within its
+    radius, so pixels i and j share noise in proportion to the filter's autocorrelation at i - j (gaussian,
+    Mitsuba's default: 1, 0.367, 0.018; tent 1, 0.25; box: None, independent). Measured with ``path`` on a
+    diffuse plane (16x16, 300 batches of 4 spp): an 8x8 tile's summed noise 2.4 times its pixels' summed
+    variances under the gaussian (0.9 under the box), the variance of the sum of t^2 1.59 times its
+    independent value (predicted 1.61)."""
+    r = float(rfilter.radius())
+    if r <= 0.5 + 1e-6:
+        return None
+    x = np.arange(-r, r + step / 2, step)
+    w = np.asarray(rfilter.eval(mi.Float(x.astype(np.float32))), dtype=np.float64)
+    a = [float(np.sum(w * np.interp(x - d, x, w, left=0.0, right=0.0))) for d in range(int(math.ceil(2 * r)) + 1)]
+    return tuple(v / a[0] for v in a) if a[0] > 0 else None
+
+
 def escapes_line(n: int, of: int, names) -> str:
     """What compare says of :func:`volpath_escapes`'s pixels."""
     return (f"NOTE: {n} of {of} pixels left out of the agreement: their camera rays leave the medium "
@@ -520,7 +537,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                  "is unbiased where its rays meet the shape; the pixels its escaping samples reach (the film's "
                  "filter spreads each over its radius) are left out above; remove the sensor's medium if the "
                  "camera is not in it")
-    verdict, t_img = agreement(rc_t, vp_t, alpha=0.01, floor=floor)
+    rho = pixel_correlation(scene.sensors()[0].film().rfilter())
+    verdict, t_img = agreement(rc_t, vp_t, alpha=0.01, floor=floor, rho=rho)
     t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
     result["raycast_options"] = raycast_options or {}

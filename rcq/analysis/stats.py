@@ -18,7 +18,7 @@ hypothesis that both have the same expectation. Three tests, each at level
   pixels (a broad, small bias that no single pixel shows);
 * **regions**: each tile of 2x2, 4x4 and 8x8 grids over the image (:data:`REGION_GRIDS`, 84 tiles), its
   summed difference over the square root of its summed per-pixel standard errors squared (pixels are
-  independent: each sample lands in one pixel), against Student's t with the Satterthwaite degrees of
+  independent under a box filter; a wider one correlates them, allowed for by ``rho``), against Student's t with the Satterthwaite degrees of
   freedom of that sum, Šidák-corrected for the tiles (a bias in part of the image: a tile of P pixels
   sees a bias :math:`\sqrt{P}` times better than one pixel does, with the sign kept);
 * **image mean**: the mean over the image of each batch, a t-test on those
@@ -125,12 +125,31 @@ def welch_t(a: np.ndarray, b: np.ndarray, floor: float = 0.0):
 REGION_GRIDS = (2, 4, 8)
 
 
-def region_test(diff: np.ndarray, se2: np.ndarray, dof: np.ndarray, use: np.ndarray) -> float:
+def filter_correlation(rho) -> tuple:
+    """``rho`` (the correlation of neighbouring pixels' noise at offsets 0, 1, 2, ... along one axis, 1 at
+    0; None: independent pixels) as :func:`agreement` takes it."""
+    return (1.0,) if rho is None else tuple(float(r) for r in rho)
+
+
+def _tile_inflation(rho: tuple, ny: int, nx: int) -> float:
+    """How much larger the variance of a ny x nx tile's summed noise is than the sum of its pixels'
+    variances, for a separable stationary correlation ``rho`` (a film's reconstruction filter: the noise of
+    pixels i and j is correlated by the filter's autocorrelation at i - j)."""
+    def axis(n):
+        return rho[0] + 2.0 * sum(r * max(0.0, 1.0 - d / n) for d, r in enumerate(rho) if d > 0)
+    return max(1.0, axis(ny) * axis(nx))
+
+
+def region_test(diff: np.ndarray, se2: np.ndarray, dof: np.ndarray, use: np.ndarray, rho=None) -> float:
     """The region test's p-value: for each tile of :data:`REGION_GRIDS` over the (H, W) image, the tile's
     summed difference over its pixels in ``use`` against the summed per-pixel variances (pixels are
     independent: each sample lands in one pixel), :math:`z = \\sum \\Delta_i / \\sqrt{\\sum se_i^2}`,
     referred to Student's t with the Satterthwaite degrees of freedom of that sum; the smallest two-sided
-    p over all tiles, Šidák-corrected for their number (conservative: the tiles of the grids nest)."""
+    p over all tiles, Šidák-corrected for their number (conservative: the tiles of the grids nest).
+    ``rho``: the pixels' noise correlation along an axis (:func:`filter_correlation`; a box filter's pixels
+    are independent): each tile's variance is inflated by :func:`_tile_inflation` (Mitsuba's default
+    gaussian: 2.3 for a 3x3 tile, 3.1 in the limit)."""
+    rho = filter_correlation(rho)
     H, W = diff.shape[-2:]
     d = np.where(use, diff, 0.0)
     v = np.where(use, se2, 0.0)
@@ -143,7 +162,7 @@ def region_test(diff: np.ndarray, se2: np.ndarray, dof: np.ndarray, use: np.ndar
         for yy in ys:
             for xx in xs:
                 sl = np.ix_(yy, xx)
-                V = float(v[sl].sum())
+                V = float(v[sl].sum()) * _tile_inflation(rho, len(yy), len(xx))
                 if V <= 0:
                     continue
                 ps.append(2.0 * stats.t.sf(abs(float(d[sl].sum())) / math.sqrt(V),
@@ -155,9 +174,13 @@ def region_test(diff: np.ndarray, se2: np.ndarray, dof: np.ndarray, use: np.ndar
 
 
 def agreement(
-    a: np.ndarray, b: np.ndarray, alpha: float = 0.01, floor: float = 0.0
+    a: np.ndarray, b: np.ndarray, alpha: float = 0.01, floor: float = 0.0, rho=None
 ) -> tuple[Agreement, np.ndarray]:
     """Do batch stacks ``a`` and ``b`` (B, H, W[, C]) share their expectation?
+
+    ``rho``: the correlation of neighbouring pixels' noise along an axis (offsets 0, 1, ...), which a film's
+    reconstruction filter wider than a box puts there (each sample splats into several pixels); the region
+    test's tile variances and the sum of t^2's variance are inflated by it. None: independent pixels.
 
     Returns the verdict and the t image (H, W) (0 where both are exact).
     """
@@ -187,9 +210,12 @@ def agreement(
     nu_c = np.maximum(nu, 4.5)
     mean = nu_c / (nu_c - 2)
     var = 2 * nu_c**2 * (nu_c - 1) / ((nu_c - 2) ** 2 * (nu_c - 4))
-    z = (np.sum(tt**2) - mean.sum()) / np.sqrt(var.sum())
+    # correlated pixels (a wide filter): Var(sum t^2) = 2 sum_ij rho_ij^2, each pixel's row summed
+    rho = filter_correlation(rho)
+    tau = max(1.0, (rho[0] ** 2 + 2.0 * sum(r * r for r in rho[1:])) ** 2)
+    z = (np.sum(tt**2) - mean.sum()) / np.sqrt(var.sum() * tau)
     p_sumsq = float(stats.norm.sf(z))
-    p_region = region_test(diff, se2, dof, use)
+    p_region = region_test(diff, se2, dof, use, rho)
     ma = np.asarray(a, dtype=np.float64).reshape(a.shape[0], -1).mean(axis=1)
     mb = np.asarray(b, dtype=np.float64).reshape(b.shape[0], -1).mean(axis=1)
     tm, dofm, _, se2m = welch_t(ma, mb)
