@@ -19,8 +19,9 @@ hypothesis that both have the same expectation. Three tests, each at level
 * **regions**: each tile of 2x2, 4x4 and 8x8 grids over the image (:data:`REGION_GRIDS`, 84 tiles), its
   summed difference over the square root of its summed per-pixel standard errors squared (pixels are
   independent under a box filter; a wider one correlates them, allowed for by ``rho``), against
-  Student's t with the Satterthwaite degrees of freedom of that sum, Šidák-corrected for the tiles (a bias in part of the image: a tile of P pixels
-  sees a bias :math:`\sqrt{P}` times better than one pixel does, with the sign kept);
+  Student's t with the Satterthwaite degrees of freedom of that sum, Šidák-corrected for the tiles (a
+  bias in part of the image: a tile of P pixels sees a bias :math:`\sqrt{P}` times better than one pixel
+  does, with the sign kept);
 * **image mean**: the mean over the image of each batch, a t-test on those
   (a global bias).
 
