@@ -102,3 +102,40 @@ def test_the_agreement_allows_for_the_pixel_correlation_of_a_wide_reconstruction
 
     r = run_compare(_xml(tmp_path, "0,0,3", True), str(tmp_path / "out"), res=24, quick=True, progress=lambda s: None)
     assert r["agreement"]["passed"], r["agreement"]
+
+
+_FOG = """<scene version="3.0.0">
+  <integrator type="raycast"/>
+  <medium type="homogeneous" id="fog"><rgb name="sigma_t" value="0.5"/><rgb name="albedo" value="0"/></medium>
+  <shape type="sphere" id="ball"><bsdf type="null"/><ref id="fog" name="interior"/></shape>
+  <emitter type="constant"><rgb name="radiance" value="1"/></emitter>
+  <sensor type="perspective" id="cam"><ref id="fog" name="medium"/>
+    <float name="fov" value="50"/>
+    <transform name="to_world"><lookat origin="{origin}" target="0,0,0" up="0,1,0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="16"/>
+      <rfilter type="box"/></film>
+  </sensor>
+</scene>
+"""
+
+
+def test_compare_refuses_a_sensors_homogeneous_medium_with_the_camera_outside(tmp_path):
+    """``rcq compare fog.xml``: the sensor names a homogeneous fog held by a unit sphere, the camera outside the
+    sphere (0.3, 0.5, 3.5). volpath's homogeneous medium is unbounded: it attenuates every ray from the camera
+    on and absorbs those that miss the sphere; raycast's ends at the sphere's box: two different scenes.
+    Before: compare rendered for 40 s (16x16, --quick), printed a WARNING and ended ``FAIL: raycast and
+    volpath disagree`` (p(regions) 6e-53, exit 1) whatever raycast did. Now it refuses before rendering
+    (OptionError: exit 2), naming the sensor, the medium, why, and the line to remove; nothing is written."""
+    import pytest
+
+    from rcq.analysis.compare import run_compare
+    from rcq.errors import OptionError
+
+    path = tmp_path / "fog.xml"
+    path.write_text(_FOG.format(origin="0.3,0.5,3.5"))
+    with pytest.raises(OptionError) as e:
+        run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=lambda s: None)
+    said = str(e.value)
+    assert "sensor 'cam'" in said and "homogeneous medium 'fog'" in said and "unbounded" in said, said
+    assert '<ref id="fog" name="medium"/>' in said and "camera is outside" in said, said
+    assert not (tmp_path / "out" / "compare.json").exists()

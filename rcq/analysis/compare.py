@@ -491,6 +491,17 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           "shape with an interior medium (before any other surface); "
                           + (f"the {inside}" if inside else "point the sensor's to_world at the medium, or move "
                              "its shape into the view"))
+    outside = sensor_medium_outside(scene)
+    sensor = scene.sensors()[0]
+    if outside is not None and sensor.get_medium().is_homogeneous():  # no agreement to test: different scenes
+        raise OptionError(
+            f"compare: sensor {sensor.id() or '(no id)'!r} names the homogeneous medium {outside!r} as its medium "
+            "but the camera is outside every shape that holds it: volpath's homogeneous medium is unbounded (it "
+            "attenuates every ray from the camera on and absorbs those that meet no surface), raycast's ends at "
+            "its shapes' box, so the two render different scenes (measured on a sphere: image mean 0.040 "
+            f"against 0.743) and compare would FAIL whatever raycast does; remove <ref id=\"{outside}\" "
+            "name=\"medium\"/> from the sensor if the camera is not in the medium, or put the camera inside a "
+            "shape that holds it")
     albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
@@ -525,15 +536,9 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         rc_t[:, escapes], vp_t[:, escapes] = 0.0, 0.0
     else:
         rc_t, vp_t = rc, vp
-    outside = sensor_medium_outside(scene)
-    if outside is not None:
+    if outside is not None:  # a heterogeneous one (a homogeneous one is refused above)
         result["volpath_sensor_medium_outside"] = outside
-        homogeneous = scene.sensors()[0].get_medium().is_homogeneous()
-        progress(f"WARNING: the sensor names the homogeneous medium {outside!r} but the camera is outside its "
-                 "shape: volpath's homogeneous medium is unbounded (it attenuates from the camera on and absorbs "
-                 "every ray that meets no surface), raycast's ends at its shapes' box, so they disagree there by "
-                 "model; remove the sensor's medium if the camera is not in it" if homogeneous else
-                 f"NOTE: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
+        progress(f"NOTE: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
                  "is unbiased where its rays meet the shape; the pixels its escaping samples reach (the film's "
                  "filter spreads each over its radius) are left out above; remove the sensor's medium if the "
                  "camera is not in it")
