@@ -139,3 +139,34 @@ def test_compare_refuses_a_sensors_homogeneous_medium_with_the_camera_outside(tm
     assert "sensor 'cam'" in said and "homogeneous medium 'fog'" in said and "unbounded" in said, said
     assert '<ref id="fog" name="medium"/>' in said and "camera is outside" in said, said
     assert not (tmp_path / "out" / "compare.json").exists()
+
+
+def test_compare_refuses_when_every_medium_pixel_is_left_out(tmp_path):
+    """A user gives the fog cube its medium as ``interior`` and as ``exterior`` (``<ref id="fog"
+    name="exterior"/>``, "fog inside and around it"), the camera outside the cube, no sensor medium. volpath
+    carries the medium on past the cube, where its rays meet no further surface and render 0 (the
+    heterogeneous medium's 0/0, review 44): every pixel that sees the cube is among volpath's escapes. Before:
+    ``rcq compare`` left all of them out, tested 0 values and said ``PASS: raycast and volpath agree``
+    (exit 0). Now it refuses before rendering (exit 2): nothing would be tested, why, the shape, and the
+    remedies (remove the exterior ref, or has_spectral_extinction=false, with which the same compare agrees:
+    214 values, p(regions) 0.67)."""
+    import sys
+
+    import pytest
+
+    from rcq.analysis.compare import run_compare
+    from rcq.errors import OptionError
+
+    sys.path.insert(0, __file__.rsplit("/", 1)[0])
+    from test_review44 import _xml
+
+    path = tmp_path / "ie.xml"
+    text = open(_xml(tmp_path, "0.5,0.7,3", False)).read()
+    path.write_text(text.replace('<ref id="fog" name="interior"/></shape>',
+                                 '<ref id="fog" name="interior"/><ref id="fog" name="exterior"/></shape>'))
+    with pytest.raises(OptionError) as e:
+        run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=lambda s: None)
+    said = str(e.value)
+    assert "every pixel that sees a medium is left out" in said and "nothing would be tested" in said, said
+    assert "shape 'box' names medium 'fog' as its exterior" in said, said
+    assert '<ref id="fog" name="exterior"/>' in said and "has_spectral_extinction" in said, said

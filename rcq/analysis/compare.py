@@ -333,10 +333,11 @@ def escapes_line(n: int, of: int, names) -> str:
     """What compare says of :func:`volpath_escapes`'s pixels."""
     return (f"NOTE: {n} of {of} pixels left out of the agreement: their camera rays leave the medium "
             f"{', '.join(map(repr, names))} without reaching a surface (the sensor's medium, rays that miss its "
-            "shape), which volpath 3.9.1 renders 0 (a heterogeneous medium with has_spectral_extinction, "
-            "Mitsuba's default: transmittance/pdf = 0/0; a homogeneous one is unbounded) while raycast shows "
-            "the environment; <boolean name=\"has_spectral_extinction\" value=\"false\"/> on a heterogeneous "
-            "medium makes volpath show it too, or remove the sensor's medium if the camera is outside it")
+            "shape; or a shape's exterior medium, rays leaving that shape), which volpath 3.9.1 renders 0 (a "
+            "heterogeneous medium with has_spectral_extinction, Mitsuba's default: transmittance/pdf = 0/0; a "
+            "homogeneous one is unbounded) while raycast shows the environment; "
+            "<boolean name=\"has_spectral_extinction\" value=\"false\"/> on a heterogeneous medium makes "
+            "volpath show it too, or remove the sensor's medium if the camera is outside it")
 
 
 def medium_metrics(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> dict:
@@ -502,6 +503,17 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
             f"against 0.743) and compare would FAIL whatever raycast does; remove <ref id=\"{outside}\" "
             "name=\"medium\"/> from the sensor if the camera is not in the medium, or put the camera inside a "
             "shape that holds it")
+    escapes, escaped_media = volpath_escapes(scene)
+    if not (mask & ~escapes).any():  # the test would pass on the background alone
+        raise OptionError(
+            f"compare: every pixel that sees a medium is left out of the agreement, so nothing would be tested: "
+            f"{escapes_line(int(escapes.sum()), int(escapes.size), escaped_media)[6:]}"
+            + "".join(f"; shape {sh.id()!r} names medium {sh.exterior_medium().id()!r} as its exterior: volpath "
+                      "carries it on past the shape, where the rays meet no further surface (remove "
+                      f"<ref id=\"{sh.exterior_medium().id()}\" name=\"exterior\"/> if the medium is inside "
+                      "the shape only)"
+                      for sh in scene.shapes() if sh.is_medium_transition() and sh.exterior_medium() is not None
+                      and (sh.exterior_medium().id() or "") in escaped_media))
     albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
@@ -528,7 +540,6 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     rc = to_rgb(render_batches(scene, probe, batches=4, spp=32, seed0=0, tick=tick))
     # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds
     floor = max(sample_bound(scene, g) for g in grids) / (B_vp * spp_vp)
-    escapes, escaped_media = volpath_escapes(scene)
     if escapes.any():  # volpath's 0 there is its own (volpath_escapes): both sides set to 0, left out of the test
         progress(escapes_line(int(escapes.sum()), int(escapes.size), escaped_media))
         result["volpath_escapes"] = {"pixels": int(escapes.sum()), "media": escaped_media}
