@@ -550,9 +550,10 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     if outside is not None:  # a heterogeneous one (a homogeneous one is refused above)
         result["volpath_sensor_medium_outside"] = outside
         progress(f"NOTE: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
-                 "is unbiased where its rays meet the shape; the pixels its escaping samples reach (the film's "
-                 "filter spreads each over its radius) are left out above; remove the sensor's medium if the "
-                 "camera is not in it")
+                 "is unbiased where its rays meet the shape; "
+                 + ("the pixels its escaping samples reach (the film's filter spreads each over its radius) are "
+                    "left out above" if escapes.any() else "its rays that miss it see the environment, as "
+                    "raycast's do") + "; remove the sensor's medium if the camera is not in it")
     rho = pixel_correlation(scene.sensors()[0].film().rfilter())
     verdict, t_img = agreement(rc_t, vp_t, alpha=0.01, floor=floor, rho=rho)
     t_image_plot(t_img, put("t_image.png"), str(verdict))
