@@ -257,22 +257,48 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = 16):
     escaped &= biased
     which = np.unique(np.array(dr.select(escaped, current, -1)))
     names = [media[i].id() or f"medium {i}" for i in which if i >= 0]
-    hit = np.broadcast_to(np.array(escaped, bool), (H * sub * W * sub,))
-    # two rays of a pixel at least: a single one is a ray through a crack between a mesh's triangles (one of
-    # 16 x 16 x 16 rays from inside a cube), which volpath's own samples do not meet
-    count = hit.reshape(H, sub, W, sub).sum(axis=(1, 3))
-    return count >= min(2, sub * sub), names
+    hit = np.broadcast_to(np.array(escaped, bool), (H * sub * W * sub,)).reshape(H * sub, W * sub)
+    return _filter_reach(hit, sub, float(sensor.film().rfilter().radius())), names
+
+
+def _filter_reach(hit: np.ndarray, sub: int, radius: float) -> np.ndarray:
+    """The (H, W) pixels that the film's samples at the escaping probe rays ``hit`` (H sub, W sub) reach.
+    Mitsuba splats each sample into every pixel whose centre lies within the reconstruction filter's
+    ``radius`` (in pixels, per axis) of it: Mitsuba's default ``gaussian`` (radius 2) spreads an escaping
+    sample's 0 two pixels into the shape, and a pixel with part of its area beyond the shape's edge holds
+    escaping samples that its probe rays may not meet (both measured: a unit cube seen from z = 3 with the
+    cube's medium on the sensor, 16x16, 4 x 1024 spp, volpath with the sensor's medium against without it:
+    -0.3 % two pixels in under the gaussian, -7 % in the box filter's edge pixels 7 % of whose area misses the
+    cube, 0 elsewhere). So a probe ray reaches the pixels within ``radius`` plus one probe spacing (where the
+    escaping region may extend unseen) of it. A probe ray none of whose eight neighbours escapes is a ray
+    through a crack between a mesh's triangles (one of 16 x 16 x 16 rays from inside a cube), which volpath's
+    own samples do not meet: left out."""
+    if sub > 1 and hit.any():
+        p = np.pad(hit, 1)
+        near = np.zeros_like(hit)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if dy or dx:
+                    near |= p[1 + dy:p.shape[0] - 1 + dy, 1 + dx:p.shape[1] - 1 + dx]
+        hit = hit & near
+    H, W = hit.shape[0] // sub, hit.shape[1] // sub
+    reach = radius + 1.0 / sub + 1e-6
+
+    def band(n):  # (n, n sub): pixel i's centre within reach of fine ray k's film position
+        return (np.abs((np.arange(n * sub) + 0.5)[None, :] / sub - (np.arange(n) + 0.5)[:, None]) <= reach)
+
+    by, bx = band(H).astype(np.float32), band(W).astype(np.float32)
+    return (by @ hit.astype(np.float32) @ bx.T) > 0
 
 
 def sensor_medium_outside(scene) -> str | None:
     """The id of the first sensor's ``medium`` where the camera is outside every shape that holds it, else None (a
     homogeneous medium: volpath's is unbounded, raycast's ends at its shapes' box). With a heterogeneous one
-    volpath 3.9.1 is biased there beyond its escaping rays' 0 (:func:`volpath_escapes`): measured on a unit cube
-    seen from outside with the cube's medium on the sensor (32x32, 256 spp), the pixels whose rays all cross the
-    cube 0.3 to 1.3 % darker than raycast and than volpath itself with ``has_spectral_extinction=false`` (image
-    mean 0.7890 both, 0.5389 with the default); with it false, the pixels along the cube's edges 0.1 to 0.2 %
-    darker than volpath without the sensor's medium (16x16, 1024 spp), which compare's region test sees (p
-    0.0014 at 24x24)."""
+    volpath is unbiased where its rays meet the shape: the "0.3 to 1.3 % darker" measured there (review 44)
+    was its escaping samples' 0 splatted by the film's filter (Mitsuba's default gaussian reaches two pixels)
+    and the pixels part of whose area misses the shape, both now in :func:`volpath_escapes`'s pixels (review
+    55: volpath with the sensor's medium against without it on a view whose rays all meet the cube, -0.004 %,
+    z -0.04 at 16x16, 8 x 1024 spp)."""
     from rcq.march.extent import point_inside_shape, sensor_position
 
     sensor = scene.sensors()[0]
@@ -286,14 +312,32 @@ def sensor_medium_outside(scene) -> str | None:
     return m.id() or "(no id)"
 
 
+def pixel_correlation(rfilter, step: float = 1 / 512) -> tuple | None:
+    """The correlation of neighbouring pixels' noise along an axis (offsets 0, 1, 2, ...) that the film's
+    reconstruction filter ``rfilter`` puts there: Mitsuba splats each sample into every pixel within its
+    radius, so pixels i and j share noise in proportion to the filter's autocorrelation at i - j (gaussian,
+    Mitsuba's default: 1, 0.367, 0.018; tent 1, 0.25; box: None, independent). Measured with ``path`` on a
+    diffuse plane (16x16, 300 batches of 4 spp): an 8x8 tile's summed noise 2.4 times its pixels' summed
+    variances under the gaussian (0.9 under the box), the variance of the sum of t^2 1.59 times its
+    independent value (predicted 1.61)."""
+    r = float(rfilter.radius())
+    if r <= 0.5 + 1e-6:
+        return None
+    x = np.arange(-r, r + step / 2, step)
+    w = np.asarray(rfilter.eval(mi.Float(x.astype(np.float32))), dtype=np.float64)
+    a = [float(np.sum(w * np.interp(x - d, x, w, left=0.0, right=0.0))) for d in range(int(math.ceil(2 * r)) + 1)]
+    return tuple(v / a[0] for v in a) if a[0] > 0 else None
+
+
 def escapes_line(n: int, of: int, names) -> str:
     """What compare says of :func:`volpath_escapes`'s pixels."""
     return (f"NOTE: {n} of {of} pixels left out of the agreement: their camera rays leave the medium "
             f"{', '.join(map(repr, names))} without reaching a surface (the sensor's medium, rays that miss its "
-            "shape), which volpath 3.9.1 renders 0 (a heterogeneous medium with has_spectral_extinction, "
-            "Mitsuba's default: transmittance/pdf = 0/0; a homogeneous one is unbounded) while raycast shows "
-            "the environment; <boolean name=\"has_spectral_extinction\" value=\"false\"/> on a heterogeneous "
-            "medium makes volpath show it too, or remove the sensor's medium if the camera is outside it")
+            "shape; or a shape's exterior medium, rays leaving that shape), which volpath 3.9.1 renders 0 (a "
+            "heterogeneous medium with has_spectral_extinction, Mitsuba's default: transmittance/pdf = 0/0; a "
+            "homogeneous one is unbounded) while raycast shows the environment; "
+            "<boolean name=\"has_spectral_extinction\" value=\"false\"/> on a heterogeneous medium makes "
+            "volpath show it too, or remove the sensor's medium if the camera is outside it")
 
 
 def medium_metrics(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> dict:
@@ -448,6 +492,28 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           "shape with an interior medium (before any other surface); "
                           + (f"the {inside}" if inside else "point the sensor's to_world at the medium, or move "
                              "its shape into the view"))
+    outside = sensor_medium_outside(scene)
+    sensor = scene.sensors()[0]
+    if outside is not None and sensor.get_medium().is_homogeneous():  # no agreement to test: different scenes
+        raise OptionError(
+            f"compare: sensor {sensor.id() or '(no id)'!r} names the homogeneous medium {outside!r} as its medium "
+            "but the camera is outside every shape that holds it: volpath's homogeneous medium is unbounded (it "
+            "attenuates every ray from the camera on and absorbs those that meet no surface), raycast's ends at "
+            "its shapes' box, so the two render different scenes (measured on a sphere: image mean 0.040 "
+            f"against 0.743) and compare would FAIL whatever raycast does; remove <ref id=\"{outside}\" "
+            "name=\"medium\"/> from the sensor if the camera is not in the medium, or put the camera inside a "
+            "shape that holds it")
+    escapes, escaped_media = volpath_escapes(scene)
+    if not (mask & ~escapes).any():  # the test would pass on the background alone
+        raise OptionError(
+            f"compare: every pixel that sees a medium is left out of the agreement, so nothing would be tested: "
+            f"{escapes_line(int(escapes.sum()), int(escapes.size), escaped_media)[6:]}"
+            + "".join(f"; shape {sh.id()!r} names medium {sh.exterior_medium().id()!r} as its exterior: volpath "
+                      "carries it on past the shape, where the rays meet no further surface (remove "
+                      f"<ref id=\"{sh.exterior_medium().id()}\" name=\"exterior\"/> if the medium is inside "
+                      "the shape only)"
+                      for sh in scene.shapes() if sh.is_medium_transition() and sh.exterior_medium() is not None
+                      and (sh.exterior_medium().id() or "") in escaped_media))
     albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
@@ -474,7 +540,6 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     rc = to_rgb(render_batches(scene, probe, batches=4, spp=32, seed0=0, tick=tick))
     # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds
     floor = max(sample_bound(scene, g) for g in grids) / (B_vp * spp_vp)
-    escapes, escaped_media = volpath_escapes(scene)
     if escapes.any():  # volpath's 0 there is its own (volpath_escapes): both sides set to 0, left out of the test
         progress(escapes_line(int(escapes.sum()), int(escapes.size), escaped_media))
         result["volpath_escapes"] = {"pixels": int(escapes.sum()), "media": escaped_media}
@@ -482,19 +547,15 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         rc_t[:, escapes], vp_t[:, escapes] = 0.0, 0.0
     else:
         rc_t, vp_t = rc, vp
-    outside = sensor_medium_outside(scene)
-    if outside is not None:
+    if outside is not None:  # a heterogeneous one (a homogeneous one is refused above)
         result["volpath_sensor_medium_outside"] = outside
-        homogeneous = scene.sensors()[0].get_medium().is_homogeneous()
-        progress(f"WARNING: the sensor names the homogeneous medium {outside!r} but the camera is outside its "
-                 "shape: volpath's homogeneous medium is unbounded (it attenuates from the camera on and absorbs "
-                 "every ray that meets no surface), raycast's ends at its shapes' box, so they disagree there by "
-                 "model; remove the sensor's medium if the camera is not in it" if homogeneous else
-                 f"WARNING: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
-                 "3.9.1 darkens such a view beyond any pixels left out (measured: 0.3-1.3 % where the rays cross "
-                 "the shape; with has_spectral_extinction=false 0.1-0.2 % along its edges), so a FAIL here may "
-                 "be volpath's; remove the sensor's medium if the camera is not in it")
-    verdict, t_img = agreement(rc_t, vp_t, alpha=0.01, floor=floor)
+        progress(f"NOTE: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
+                 "is unbiased where its rays meet the shape; "
+                 + ("the pixels its escaping samples reach (the film's filter spreads each over its radius) are "
+                    "left out above" if escapes.any() else "its rays that miss it see the environment, as "
+                    "raycast's do") + "; remove the sensor's medium if the camera is not in it")
+    rho = pixel_correlation(scene.sensors()[0].film().rfilter())
+    verdict, t_img = agreement(rc_t, vp_t, alpha=0.01, floor=floor, rho=rho)
     t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
     result["raycast_options"] = raycast_options or {}
