@@ -420,6 +420,21 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
 
     defines = {k: str(v) for k, v in (defines or {}).items()}
     scene = load_scene_with(scene_path, defines, size=res)  # the film set directly where no res default
+    sampler = scene.sensors()[0].sampler().class_name() if scene.sensors() else "IndependentSampler"
+    if sampler != "IndependentSampler":
+        # Mitsuba 3.9.1's stratified and ldsampler correlate the dimensions of a sample (stratified: adjacent
+        # next_1d draws at r = -0.02; ldsampler: five draws all below 0.3 at 0.4 times the independent rate), and
+        # volpath's delta tracking, which draws one dimension per collision, is biased under them (absorb.xml
+        # with a stratified sampler: volpath's image mean 0.6136 +- 0.0006 against the exact 0.6068; 0.6068
+        # with independent), so compare failed on volpath's error. Every render here takes the independent
+        # sampler at the scene's sample count: the same expectation (pixel filter and all) for both renderers.
+        scene = load_scene_with(scene_path, defines, size=res, independent_sampler=True)
+        kept = scene.sensors()[0].sampler().class_name()
+        progress(f"compare: the sensor's sampler ({sampler}) replaced by an independent one for every render "
+                 "here: volpath is biased under samplers whose dimensions are correlated (Mitsuba 3.9.1's "
+                 "stratified: 1.1 % of the image mean of an absorbing scene), and the agreement test takes "
+                 "independent samples" + ("" if kept == "IndependentSampler" else
+                                          f" (not found in the scene file: {kept} kept, a FAIL may be volpath's)"))
     if mi.variant().startswith("cuda_"):
         from rcq.io.scene import accelerated_gridvolumes
 
@@ -454,6 +469,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     hide = bool(probe.renderer.options.hide_emitters)  # volpath leaves the sky out too
     volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth, "hide_emitters": hide})
     result: dict = {"scene": scene_path, "res": res, "albedo": albedo, "volpath_max_depth": max_depth,
+                    "sampler": scene.sensors()[0].sampler().class_name(), "scene_sampler": sampler,
                     "colour_space": colour_space(scene),
                     "key": render_key(scene_path, scene, defines, integrator=probe,
                                       extra={"quick": quick, "volpath": str(volpath)})}

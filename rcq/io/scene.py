@@ -228,12 +228,14 @@ def load_scene(path: str, **defaults):
     return load_scene_with(path, defaults)
 
 
-def load_scene_with(path: str, defines: dict | None = None, *, size: int | None = None):
+def load_scene_with(path: str, defines: dict | None = None, *, size: int | None = None,
+                    independent_sampler: bool = False):
     """:func:`load_scene` with ``defines`` as a dict, and optionally the film's longer side made ``size``
     pixels, its aspect ratio kept (the other side ``round(size * short / long)``, at least 1): through the
     scene's ``res`` default where its film's width and height are both ``$res`` (a square film the scene
     sizes itself; ``defines`` setting ``res`` wins), else by setting the film's width and height in the XML
-    itself (its crop window scaled with it)."""
+    itself (its crop window scaled with it). ``independent_sampler``: every sensor's sampler of the scene
+    file made ``independent``, its ``sample_count`` and ``seed`` kept (:func:`_independent_samplers`)."""
     from rcq.io.volfile import check_vol
 
     defines = {k: str(v) for k, v in (defines or {}).items()}
@@ -248,15 +250,19 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
             defines.setdefault("res", str(int(size)))
         else:
             text = _resized(path, int(size), defines)
-            # a -D whose only $uses were the film's sizes, now written out: Mitsuba would refuse it as unused
-            import re
+    if independent_sampler:
+        text = _independent_samplers(text if text is not None else _xml_text(path))
+    if text is not None:
+        # a -D whose only $uses were the film's sizes (or a sampler's other properties), now written out or
+        # gone: Mitsuba would refuse it as unused
+        import re
 
-            used = set(re.findall(r"\$(\w+)", text))
-            for f in scene_files(path, defines):
-                if f.lower().endswith(".xml") and os.path.isfile(f):
-                    with open(f, encoding="utf-8", errors="replace") as fh:
-                        used |= set(re.findall(r"\$(\w+)", fh.read()))
-            defines = {k: v for k, v in defines.items() if k in used}
+        used = set(re.findall(r"\$(\w+)", text))
+        for f in scene_files(path, defines):
+            if f.lower().endswith(".xml") and os.path.isfile(f):
+                with open(f, encoding="utf-8", errors="replace") as fh:
+                    used |= set(re.findall(r"\$(\w+)", fh.read()))
+        defines = {k: v for k, v in defines.items() if k in used}
     try:
         with _loading_threads():
             scene = _load(path, text, defines)
@@ -314,6 +320,28 @@ def _film_side_values(path: str):
     if {"crop_offset_x", "crop_offset_y", "crop_width", "crop_height"} & set(ints):
         return ints.get("width"), ints.get("height"), "crop"  # the window is scaled with the film by _resized
     return ints.get("width"), ints.get("height")
+
+
+def _xml_text(path: str) -> str:
+    import xml.etree.ElementTree as ET
+
+    return ET.tostring(_root(path), encoding="unicode")
+
+
+def _independent_samplers(text: str) -> str:
+    """``text`` with the ``<sampler>`` of each ``<sensor>`` made ``type="independent"``, keeping its
+    ``sample_count`` and ``seed`` and dropping the other properties (a ``stratified`` one's ``jitter``, an
+    ``ldsampler``'s ``dimension``...), which ``independent`` would refuse as unreferenced."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(text)
+    for sensor in root.iter("sensor"):
+        for sampler in sensor.findall("sampler"):
+            sampler.set("type", "independent")
+            for child in list(sampler):
+                if child.get("name") not in ("sample_count", "seed"):
+                    sampler.remove(child)
+    return ET.tostring(root, encoding="unicode")
 
 
 def _resized(path: str, size: int, defines: dict | None = None) -> str:

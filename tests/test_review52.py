@@ -1,0 +1,73 @@
+"""Review 52: Mitsuba scene features that other people's XML scenes use (sensors, samplers, filters, films,
+variants, boundary BSDFs, lights), tried with raycast and ``rcq compare``."""
+
+import os
+
+import pytest
+
+
+def _absorb_with(tmp_path, old, new, name="s.xml"):
+    """The bundled absorb.xml (absorption only, a constant sky) with ``old`` replaced by ``new``, written to
+    ``tmp_path`` with its grid's path made absolute."""
+    from rcq.scenes import path as scene_path
+
+    src = scene_path("absorb.xml")
+    text = open(src, encoding="utf-8").read()
+    assert old in text
+    vol = os.path.join(os.path.dirname(src), "data", "absorb.vol")
+    text = text.replace(old, new).replace('value="data/absorb.vol"', f'value="{vol}"')
+    out = tmp_path / name
+    out.write_text(text, encoding="utf-8")
+    return str(out)
+
+
+STRATIFIED = ('<sampler type="stratified">\n            <boolean name="jitter" value="$jit"/>'
+              '\n            <integer name="seed" value="3"/>')
+
+
+def test_compare_renders_a_stratified_scene_with_an_independent_sampler(tmp_path, monkeypatch):
+    """A user's scene with ``<sampler type="stratified">`` (absorb.xml, 48x48): ``rcq compare s.xml --quick``
+    said ``FAIL: raycast and volpath disagree`` (exit 1; p(image mean) = 2.5e-9). The error was volpath's:
+    Mitsuba 3.9.1's stratified sampler correlates the dimensions of one sample (adjacent ``next_1d`` draws at
+    r = -0.02), and volpath's delta tracking draws one per collision: its image mean (16x16, 8 x 64 spp)
+    0.6136 +- 0.0006 under stratified, 0.6068 +- 0.0005 under independent, exact 0.6068. Now compare says it
+    replaces the sampler and renders everything with an independent one at the scene's sample count
+    (``sample_count`` and ``seed`` kept, the stratified ``jitter`` dropped, its ``-D jit`` not refused as
+    unused): the same run says ``agree`` (p(image mean) = 0.52)."""
+    from rcq.analysis import compare
+    from rcq.errors import RcqError
+    from rcq.io.scene import load_scene_with
+
+    path = _absorb_with(tmp_path, '<sampler type="independent">', STRATIFIED)
+    plain = load_scene_with(path, {"jit": "false"}, size=16)
+    assert plain.sensors()[0].sampler().class_name() == "StratifiedSampler"
+    scene = load_scene_with(path, {"jit": "false"}, size=16, independent_sampler=True)
+    sampler = scene.sensors()[0].sampler()
+    assert sampler.class_name() == "IndependentSampler" and sampler.sample_count() == 4
+    assert list(scene.sensors()[0].film().crop_size()) == [16, 16]
+
+    seen, lines = [], []
+
+    class Stop(RcqError):
+        pass
+
+    def first_batch(scene, integrator, **kw):  # the agreement's first renders: the sampler they are given
+        seen.append(scene.sensors()[0].sampler().class_name())
+        raise Stop("stop")
+
+    monkeypatch.setattr(compare, "render_batches", first_batch)
+    with pytest.raises(Stop):
+        compare.run_compare(path, str(tmp_path / "out"), res=12, quick=True, defines={"jit": "false"},
+                            progress=lines.append)
+    assert seen == ["IndependentSampler"], seen
+    assert any("StratifiedSampler" in line and "independent" in line for line in lines), lines
+
+
+def test_independent_sampler_keeps_a_scene_without_a_sampler_loadable(tmp_path):
+    """The rewrite leaves a sensor without ``<sampler>`` (Mitsuba's default, independent) as it is."""
+    from rcq.io.scene import load_scene_with
+
+    path = _absorb_with(tmp_path, '<sampler type="independent">\n            <integer name="sample_count" '
+                        'value="$spp"/>\n        </sampler>', "")
+    scene = load_scene_with(path, {"spp": "2"}, independent_sampler=True)
+    assert scene.sensors()[0].sampler().class_name() == "IndependentSampler"
