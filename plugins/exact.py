@@ -142,10 +142,7 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         L = dr.zeros(mi.Spectrum, dr.width(T))
         env = None if self._hide_emitters else scene.environment()
         if env is not None:
-            si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.d))
-            si.wi = -ray.d
-            si.t = dr.inf
-            L = T * env.eval(si, active)
+            L = T * VolumeRenderer._environment_radiance(scene, ray, active)  # at the ray's wavelengths
         # an rgba film's A by volpath's rule, as raycast's: 1 with an environment seen, else each sample
         # counts with the opacity 1 - T as probability (A was 1 in every pixel, also where rays miss)
         return L, VolumeRenderer.alpha_mask(scene, T, active, sampler, None, self._hide_emitters), []

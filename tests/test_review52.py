@@ -3,6 +3,8 @@ variants, boundary BSDFs, lights), tried with raycast and ``rcq compare``."""
 
 import os
 
+import mitsuba as mi
+import numpy as np
 import pytest
 
 
@@ -71,3 +73,27 @@ def test_independent_sampler_keeps_a_scene_without_a_sampler_loadable(tmp_path):
                         'value="$spp"/>\n        </sampler>', "")
     scene = load_scene_with(path, {"spp": "2"}, independent_sampler=True)
     assert scene.sensors()[0].sampler().class_name() == "IndependentSampler"
+
+
+@pytest.mark.skipif("llvm_ad_spectral" not in mi.variants(), reason="no llvm_ad_spectral in this build")
+def test_rcq_exact_renders_the_sky_through_the_volume_in_a_spectral_variant():
+    """``rcq compare absorb --variant llvm_ad_spectral --quick --res 24`` reported "reference (raycast f=64)
+    against exact float64: RMSE 0.666": ``rcq_exact`` (the exact absorption reference, also usable in a
+    user's XML) rendered 0 in every pixel of a spectral variant (the sky evaluated without the ray's
+    wavelengths), silently; raycast's image mean there was 0.607 (G), volpath's 0.607. Now rcq_exact
+    evaluates the sky at the ray's wavelengths: within 1e-3 of raycast at f = 64 (the same pixel samples),
+    as in RGB."""
+    import rcq
+    import rcq.scenes
+
+    try:
+        rcq.set_variant("llvm_ad_spectral")
+        out = []
+        for integ in ({"type": "raycast", "samples_per_voxel": 64, "termination": 0.0}, {"type": "rcq_exact"}):
+            scene = mi.load_file(rcq.scenes.path("absorb.xml"), res="12")
+            out.append(np.array(mi.render(scene, integrator=mi.load_dict(integ), spp=4, seed=1), dtype=np.float64))
+    finally:
+        rcq.set_variant("llvm_ad_rgb")
+    rc, ex = out
+    assert rc.mean() > 0.3, rc.mean()
+    assert np.abs(rc - ex).max() < 1e-3, (rc.mean(), ex.mean(), np.abs(rc - ex).max())
