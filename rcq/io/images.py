@@ -320,14 +320,18 @@ def _as_image(img) -> np.ndarray:
 OPACITY_ATTRIBUTE = "rcqAlphaIsOpacity"
 
 
-def write_exr(path: str, img, names=None, *, opacity_alpha: bool = False) -> None:
+def write_exr(path: str, img, names=None, *, opacity_alpha: bool = False, half: bool = False) -> None:
     """Write a float32 EXR, atomically: channels Y, Y A (Mitsuba's ``luminance_alpha``), RGB or RGBA; or
     by ``names``, one per channel (an ``aov`` integrator's image, an XYZ film's X, Y, Z; other counts
     default to R, G, B, C3, C4, ...). ``opacity_alpha``: the A channel is raycast's opacity AOV (marked
-    by the header attribute :data:`OPACITY_ATTRIBUTE`)."""
+    by the header attribute :data:`OPACITY_ATTRIBUTE`). ``half``: float16 channels (a film's
+    ``component_format="float16"``, as Mitsuba writes it: values beyond 65504 become Inf, as there)."""
     import OpenEXR
 
     arr = _as_image(img)
+    if half:
+        with np.errstate(over="ignore"):
+            arr = arr.astype(np.float16)
     c = arr.shape[2]
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     if opacity_alpha:
@@ -448,6 +452,15 @@ def read_exr_alpha(path: str):
 XYZ_TO_SRGB = np.array([[3.240479, -1.537150, -0.498535],
                         [-0.969256, 1.875991, 0.041556],
                         [0.055648, -0.204043, 1.057311]])
+
+
+def film_component_format(film) -> str:
+    """A Mitsuba film's ``component_format`` (``float16``, ``float32``, ``uint32``...; HDRFilm tells it only
+    in its description), ``float32`` where the film does not say."""
+    import re
+
+    m = re.search(r"component_format = (\w+)", str(film))
+    return m.group(1).lower() if m else "float32"
 
 
 def is_xyz_film(film) -> bool:
