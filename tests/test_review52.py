@@ -126,3 +126,31 @@ def test_render_writes_a_float16_films_exr_in_half(tmp_path, capsys, pixel_forma
         assert cli.main(["render", path, "-o", str(tmp_path / "u.exr"), "-D", "res=16", "-q"]) == 0
         assert "component_format 'uint32' is written as float32" in capsys.readouterr().err
         assert OpenEXR.File(str(tmp_path / "u.exr")).channels()["RGB"].pixels.dtype == np.float32
+
+
+def test_a_near_plane_cutting_the_medium_off_the_films_centre_is_warned_of():
+    """A camera outside the cube (at 3.68 from its centre) with ``near_clip=3`` and
+    ``principal_point_offset_x=0.4`` (32x32): its near plane starts some rays inside the cube, which then see
+    none of that part of the medium (raycast 0.79980, volpath 0.79984, image means; without the clip 0.607).
+    raycast said nothing: the check took the rays through the film's centre and four corners only, whose
+    origins all lay outside. Now a 9 x 9 grid of the film's rays is checked too, and the warning
+    ("near_clip=3 starts some of its rays inside it") comes, as it did without the offset."""
+    import warnings
+
+    T = mi.ScalarTransform4f
+    grid = np.ones((8, 8, 8, 1), np.float32)
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast"},
+        "env": {"type": "constant", "radiance": 1.0},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": 2.0,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(grid),
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+        "sensor": {"type": "perspective", "fov": 40, "near_clip": 3.0, "principal_point_offset_x": 0.4,
+                   "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}}})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mi.render(scene, spp=1)
+    said = [str(w.message) for w in caught]
+    assert any("near_clip=3 starts some of its rays inside it" in m for m in said), said

@@ -235,16 +235,18 @@ def sensor_position(sensor):
 
 def sensor_ray_origins(sensor) -> list:
     """The world points a sensor's camera rays start from, to test against the media's shapes: its position
-    (:func:`sensor_position`), then the origins of its rays through the film's centre and four corners where
-    they lie elsewhere (a ``near_clip`` moves a perspective camera's origins onto its near plane, an
-    orthographic camera's spread over its film). Empty for sensors without a position."""
+    (:func:`sensor_position`), then the origins of its rays through the film's centre, its four corners and
+    a 9 x 9 grid over it where they lie elsewhere (a ``near_clip`` moves a perspective camera's origins onto
+    its near plane, an orthographic camera's spread over its film; the centre and corners alone missed a
+    near plane that cuts the shape off the film's centre). Empty for sensors without a position."""
     p = sensor_position(sensor)
     if p is None:
         return []
     out = [p]
     try:
-        u = [0.5, 0.0, 1.0, 0.0, 1.0]
-        v = [0.5, 0.0, 0.0, 1.0, 1.0]
+        grid = np.linspace(0.0, 1.0, 9)
+        u = [0.5, 0.0, 1.0, 0.0, 1.0] + list(np.repeat(grid, 9))
+        v = [0.5, 0.0, 0.0, 1.0, 1.0] + list(np.tile(grid, 9))
         ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
         o = np.array([np.asarray(ray.o.x), np.asarray(ray.o.y), np.asarray(ray.o.z)], dtype=np.float64).T
     except Exception:  # noqa: BLE001 - a sensor plugin that samples no rays this way: its position only
