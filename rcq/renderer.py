@@ -239,7 +239,7 @@ def _light_bound(light, grid: Grid) -> float:
     """The largest irradiance channel ``light`` gives a point of ``grid``'s box (inf: a point light on or in
     the box's world-axis-aligned bounds)."""
     top = float(max(light.color))
-    if light.kind != "point" or top <= 0.0:
+    if light.kind == "directional" or top <= 0.0:
         return max(top, 0.0)
     corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ grid.to_world.T
     lo, hi = corners[:, :3].min(0), corners[:, :3].max(0)

@@ -154,3 +154,54 @@ def test_a_near_plane_cutting_the_medium_off_the_films_centre_is_warned_of():
         mi.render(scene, spp=1)
     said = [str(w.message) for w in caught]
     assert any("near_clip=3 starts some of its rays inside it" in m for m in said), said
+
+
+def _spot_scene(integrator, spot):
+    """A 16^3 Gaussian blob (scale 4, albedo 0.8, isotropic) in a cube on [-1, 1]^3, lit by ``spot`` alone,
+    seen from (0.9, 1.1, 3.4) on a 16x16 film."""
+    T = mi.ScalarTransform4f
+    z, y, x = np.mgrid[0:16, 0:16, 0:16] / 15.0 - 0.5
+    blob = np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08).astype(np.float32)[..., None]
+    return mi.load_dict({
+        "type": "scene", "integrator": integrator, "light": spot,
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.8, "scale": 4.0,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(blob), "accel": False,
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}}}})
+
+
+def test_single_scattering_of_a_spot_light_is_volpaths():
+    """A user's scene lit by a ``spot`` (outside the cube at (2, 2.5, 1.5), aimed 0.3 off the blob's centre,
+    cutoff 30 degrees, beam width 10: the falloff crosses the volume), albedo 0.8, physical mode. raycast
+    refused it ("single scattering ... knows 'directional' and 'point' emitters and the environment, not
+    SpotLight"). Now the spot is a point light times Mitsuba's falloff (``src/emitters/spot.cpp``): image
+    mean (16x16, 16 spp, f = 8) within 1 % and 5 standard errors of volpath at max_depth 2 (measured: raycast
+    0.008264 against volpath 0.008294 +- 0.000018 at 4 x 1024 spp, the same -0.36 % as the point light at the
+    spot's place, 0.009333 against 0.009367; the default cone 0.00901 against 0.00903; a spot inside the
+    medium, the pixels away from the light: 0.0018485 against 0.0018506 +- 0.000013); a spot whose cone
+    misses the volume lights nothing (0 exactly), and a spot with a projected texture is refused, naming it."""
+    from rcq.errors import SceneError
+
+    T = mi.ScalarTransform4f
+    spot = {"type": "spot", "to_world": T().look_at(origin=[2.0, 2.5, 1.5], target=[0.3, 0, 0], up=[0, 1, 0]),
+            "cutoff_angle": 30.0, "beam_width": 10.0, "intensity": {"type": "rgb", "value": [10, 10, 10]}}
+    rc = np.array(mi.render(_spot_scene({"type": "raycast", "samples_per_voxel": 8, "termination": 0.0}, spot),
+                            spp=16, seed=1), np.float64)
+    vp_scene = _spot_scene({"type": "volpath", "max_depth": 2}, spot)
+    vp = [np.array(mi.render(vp_scene, spp=512, seed=10 + k), np.float64).mean() for k in range(4)]
+    mean, se = np.mean(vp), np.std(vp, ddof=1) / 2.0
+    assert abs(rc.mean() - mean) < 5 * se, (rc.mean(), mean, se)
+    assert abs(rc.mean() - mean) < 0.01 * mean, (rc.mean(), mean, se)
+
+    away = dict(spot, to_world=T().look_at(origin=[2.0, 2.5, 1.5], target=[6, 2.5, 1.5], up=[0, 1, 0]))
+    dark = np.array(mi.render(_spot_scene({"type": "raycast"}, away), spp=1))
+    assert np.all(dark == 0.0), dark.max()
+
+    textured = dict(spot, texture={"type": "bitmap", "data": mi.TensorXf(np.ones((2, 2, 3), np.float32))})
+    with pytest.raises(Exception) as info:
+        mi.render(_spot_scene({"type": "raycast"}, textured), spp=1)
+    err = info.value.__cause__ or info.value
+    assert isinstance(err, SceneError) and "texture" in str(err), repr(err)

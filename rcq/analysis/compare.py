@@ -98,7 +98,7 @@ def sample_bound(scene, grid) -> float:
         corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ grid.to_world.T
         lo, hi = corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
         E = 0.0
-        for light in scene_lights(scene):
+        for light in scene_lights(scene, "scattering"):
             if light.kind == "directional":
                 E += max(light.color)
             else:  # intensity over the squared distance to the nearest point of the volume's box

@@ -1,6 +1,8 @@
-"""The scene's delta lights (``directional``, ``point``) for shading."""
+"""The scene's delta lights (``directional``, ``point``; ``spot`` for single scattering) for shading and scattering."""
 
 from __future__ import annotations
+
+import math
 
 import mitsuba as mi
 import numpy as np
@@ -38,12 +40,14 @@ def scene_lights(scene, purpose: str = "shading") -> list[Light]:
         elif name == "PointLight":
             pos = np.array(params["position"], dtype=np.float64).ravel()
             lights.append(Light("point", tuple(float(v) for v in pos[:3]), _rgb(params["intensity.value"])))
+        elif name == "SpotLight" and purpose == "scattering":
+            lights.append(_spot(emitter, params))
         elif name in ("ConstantBackgroundEmitter", "EnvironmentMapEmitter"):
             continue
         else:
             if purpose == "scattering":
                 raise SceneError(
-                    f"single scattering (physical mode, albedo > 0) knows 'directional' and 'point' emitters "
+                    f"single scattering (physical mode, albedo > 0) knows 'directional', 'point' and 'spot' emitters "
                     f"and the environment, not {name}; remove it or give the medium albedo 0 (absorption only)"
                 )
             raise SceneError(
@@ -72,3 +76,21 @@ def view_direction(scene, sensor=0) -> tuple:
     m = np.array(sensor.world_transform().matrix, dtype=np.float64).reshape(4, 4)
     forward = m[:3, 2] / np.linalg.norm(m[:3, 2])
     return tuple(float(-c) for c in forward)
+
+
+def _spot(emitter, params) -> Light:
+    """A ``spot`` emitter as a :class:`Light` (its falloff as Mitsuba 3.9.1's ``src/emitters/spot.cpp``
+    computes it); one with a projected ``texture`` is refused."""
+    textured = [k for k in params.keys() if k.startswith("texture.") and k != "texture.value"]
+    if textured or "intensity.value" not in params:
+        raise SceneError(f"single scattering takes a spot light of one intensity and no projected texture; "
+                         f"{emitter.id() or 'the spot light'!r} has "
+                         f"{'a texture' if textured else 'a spectral intensity'}: remove it or give the medium "
+                         "albedo 0 (absorption only)")
+    m = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+    inv = np.linalg.inv(m[:3, :3])
+    cut, beam = (float(np.radians(float(np.ravel(params[k])[0]))) for k in ("cutoff_angle", "beam_width"))
+    with np.errstate(divide="ignore"):
+        inv_tw = float(np.float32(1.0) / np.float32(cut - beam))
+    spot = tuple(float(v) for v in inv.ravel()) + (math.cos(cut), cut, math.cos(beam), inv_tw)
+    return Light("spot", tuple(float(v) for v in m[:3, 3]), _rgb(params["intensity.value"]), spot)

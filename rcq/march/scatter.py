@@ -308,7 +308,7 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit
         J = dr.zeros(mi.Color3f, dr.width(x))
         for light in lights:
             L, E = light.at(x)
-            if light.kind == "point":
+            if light.kind != "directional":  # a point or spot light: up to it
                 t_max = dr.norm(mi.Point3f(*light.vector) - x)
             else:
                 t_max = mi.Float(dr.inf)
@@ -322,7 +322,7 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit
         d(w_c . J)/d tau_k = -(w_c . alb p E_l) T_l for every segment k of light l's shadow ray."""
         for light in lights:
             L, E = light.at(x)
-            t_max = dr.norm(mi.Point3f(*light.vector) - x) if light.kind == "point" else mi.Float(dr.inf)
+            t_max = dr.norm(mi.Point3f(*light.vector) - x) if light.kind != "directional" else mi.Float(dr.inf)
             T_l = shadow(x, L, t_max)
             coef = -dr.sum(w_c * (hg(dr.dot(wi, L), g) * E * alb)) * T_l
             shadow(x, L, t_max, weight=coef)

@@ -38,13 +38,17 @@ class Phong:
 
 @dataclass(frozen=True)
 class Light:
-    """A delta light: ``kind`` 'directional' (``vector``: direction of travel)
-    or 'point' (``vector``: position), ``color``: irradiance or intensity. A point light exactly at a
-    shaded point gives it nothing (its direction is undefined there, its irradiance infinite)."""
+    """A delta light: ``kind`` 'directional' (``vector``: direction of travel), 'point' (``vector``:
+    position) or 'spot' (a point light whose intensity falls off with the angle to its axis, Mitsuba's
+    ``spot``: ``spot`` holds the rows of its ``to_world``'s inverse 3x3, then cos(cutoff), the cutoff in
+    radians, cos(beam width) and 1 / (cutoff - beam width) in radians), ``color``: irradiance or intensity.
+    A point light exactly at a shaded point gives it nothing (its direction is undefined there, its
+    irradiance infinite)."""
 
     kind: str
     vector: tuple
     color: tuple
+    spot: tuple = ()
 
     def at(self, x):
         """Dr.Jit: (unit direction towards the light, irradiance) at points x."""
@@ -57,6 +61,13 @@ class Light:
         r2 = dr.squared_norm(delta)
         # a point light exactly at x lights it from no direction: nothing (0 * inf would be NaN)
         at = r2 == 0.0
+        if self.kind == "spot":  # Mitsuba's falloff_curve (src/emitters/spot.cpp) of the light's local -delta
+            m = [op(c) for c in self.spot[:9]]
+            cos_cut, cut, cos_beam, inv_tw = (op(c) for c in self.spot[9:13])
+            local = [-(m[3 * i] * delta.x + m[3 * i + 1] * delta.y + m[3 * i + 2] * delta.z) for i in range(3)]
+            cos_theta = local[2] * dr.rsqrt(local[0] * local[0] + local[1] * local[1] + local[2] * local[2])
+            beam = dr.select(cos_theta >= cos_beam, 1.0, (cut - dr.acos(dr.clip(cos_theta, -1.0, 1.0))) * inv_tw)
+            E = E * dr.select(at | ~(cos_theta > cos_cut), 0.0, beam)
         return dr.select(at, 0.0, delta * dr.rsqrt(r2)), dr.select(at, 0.0, E / r2)
 
     def at_ref(self, x):
@@ -69,6 +80,13 @@ class Light:
         r2 = np.sum(delta * delta, axis=-1, keepdims=True)
         at = r2 == 0.0  # a point light exactly at x: nothing, as at()
         with np.errstate(divide="ignore", invalid="ignore"):
+            if self.kind == "spot":
+                m = np.asarray(self.spot[:9], np.float64).reshape(3, 3)
+                cos_cut, cut, cos_beam, inv_tw = self.spot[9:13]
+                local = -delta @ m.T
+                cos_theta = local[..., 2:3] / np.linalg.norm(local, axis=-1, keepdims=True)
+                beam = np.where(cos_theta >= cos_beam, 1.0, (cut - np.arccos(np.clip(cos_theta, -1.0, 1.0))) * inv_tw)
+                E = E * np.where(cos_theta > cos_cut, beam, 0.0)
             return np.where(at, 0.0, delta / np.sqrt(r2)), np.where(at, 0.0, E / r2)
 
 
