@@ -161,7 +161,7 @@ OPTIONS: tuple[Option, ...] = (
            "shift each pixel sample's samples by a random fraction of the step (from the sampler): banding "
            "becomes noise", traverse=True),
     Option("shadow_samples_per_voxel", "float", 2.0,
-           "rate of the shadow march of single scattering (physical mode, albedo > 0, directional or point "
+           "rate of the shadow march of single scattering (physical mode, albedo > 0, directional, point or spot "
            "lights), capped at `samples_per_voxel`", lo=0.5, hi=64.0, traverse=True),
     Option("env_samples", "integer", 1,
            "directions per march sample for the environment's single scattering (physical mode, albedo > 0, "
