@@ -834,6 +834,39 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 @contextlib.contextmanager
+def _mitsuba_kept():
+    """The Mitsuba variant and log appenders of a program that calls :func:`main` with a variant of its own
+    set, as they were before the command (which sets ``--variant``, llvm_ad_rgb by default, and where stdout
+    is no terminal swaps Mitsuba's appender for its own, :func:`_plain_mitsuba_log`): the program's scenes,
+    loaded in its variant, still render after the call (before: Mitsuba's bare AssertionError at
+    ``mi.render``). The ``rcq`` command itself starts with no variant and is left as it is."""
+    try:
+        import mitsuba as mi
+    except ImportError:  # the command says why (libLLVM, the install)
+        yield
+        return
+    variant = mi.variant()
+    log = mi.logger()
+    appenders = [log.appender(i) for i in range(log.appender_count())]
+    try:
+        yield
+    finally:
+        if variant is not None:
+            now = [log.appender(i) for i in range(log.appender_count())]
+            for a in now:
+                if not any(a is b for b in appenders):
+                    log.remove_appender(a)
+            for b in appenders:
+                if not any(b is a for a in now):
+                    log.add_appender(b)
+            if mi.variant() != variant:
+                try:
+                    mi.set_variant(variant)
+                except Exception as exc:  # the command's own outcome stands; say why the variant is not back
+                    _warn(f"could not set Mitsuba's variant back to {variant!r}: {exc}")
+
+
+@contextlib.contextmanager
 def _threads_kept():
     """Dr.Jit's thread count as it was before the command (``-t N`` sets it for the command alone): a
     program that calls :func:`main` keeps its own (left at 1, Mitsuba 3.9.1's OpenEXR reader then waits
@@ -925,7 +958,7 @@ def _main(argv) -> int:
                 raise OptionError(not_utf8(arg, "argument"))
         import warnings
 
-        with warnings.catch_warnings(), _threads_kept(), _sigterm_as_interrupt():  # all restored after the command
+        with warnings.catch_warnings(), _threads_kept(), _mitsuba_kept(), _sigterm_as_interrupt():  # all restored after
             warnings.showwarning = lambda message, *_, **__: _warn(str(message))  # as lines of rcq's own
             return args.func(args)
     except SystemExit:
