@@ -78,6 +78,17 @@ def _refuse_frozen(what: str) -> None:
             "compiles nothing the second time)")
 
 
+def _refuse_other_variant(integrator) -> None:
+    """RcqError where ``integrator`` was made in another Mitsuba variant than the current one (a session's
+    ``mi.set_variant`` since): its class derives from that variant's base class, while ``mi``'s types are now
+    the new variant's (before: a TypeError of an emitter's ``eval``, or of a sensor's ray)."""
+    from rcq.backend import other_variant
+
+    said = other_variant(integrator, "this raycast integrator (and so its scene)")
+    if said:
+        raise RcqError(f"raycast: {said}")
+
+
 def _one_thread_at_a_time(method):
     """``method`` under the integrator's lock (see ``RaycastIntegrator.__init__``)."""
     @functools.wraps(method)
@@ -231,6 +242,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         """Forward mode: the image's derivative along the gradients set on the parameters
         (``dr.set_grad``), by forward-mode AD through the march (a symbolic loop)."""
+        _refuse_other_variant(self)
         _refuse_frozen("a forward-mode derivative (render_forward)")
         self._refuse_underived(scene, params)
         with dr.suspend_grad():
@@ -251,6 +263,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         """Reverse mode: ``grad_in`` (the image's adjoint) into the parameters' gradients, by the
         adjoint replay of :mod:`rcq.march.adjoint` (memory independent of the steps)."""
+        _refuse_other_variant(self)
         _refuse_frozen("a reverse-mode derivative (render_backward)")
         self._refuse_underived(scene, params)
         with dr.suspend_grad():
@@ -279,6 +292,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         """Mitsuba's render, the rendered sensor noted first (``sample`` sees rays only): order='pre' shades
         for its direction and an ``rgba`` film's alpha is drawn for its film, also for a camera given to
         ``mi.render(scene, sensor=cam)`` from outside the scene."""
+        _refuse_other_variant(self)
         _refuse_frozen("mi.render")
         if getattr(self._rendering, "depth", 0):
             # nanobind dispatches the C++ render (called below) back to this override once: Mitsuba's binding
@@ -314,6 +328,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     def sample(self, scene, sampler, ray, medium=None, active=True):
         # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium);
         # the sensor itself is noted by render() (None where sample() is called otherwise)
+        _refuse_other_variant(self)
         L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True)
         return L, valid, aovs
 

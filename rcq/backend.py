@@ -345,3 +345,20 @@ def device_array(cls, values):
     view = buf[start:start + a.nbytes].view(a.dtype).reshape(a.shape)
     view[...] = a
     return cls(view)
+
+
+def other_variant(obj, what: str) -> str | None:
+    """Where ``obj`` (a Mitsuba object: a scene, an integrator's base class) belongs to another variant than the
+    current one, a sentence saying so and what to do (Mitsuba's own ``mi.render`` says a bare AssertionError, a
+    direct ``integrator.render`` a TypeError of an emitter's ``eval``); else None. ``obj`` may be a class."""
+    import mitsuba as mi
+
+    cls = obj if isinstance(obj, type) else type(obj)
+    current = mi.variant()
+    made_in = next((v for v in mi.variants() if v != current and any(
+        getattr(sys.modules.get(f"mitsuba.{v}"), name, None) in cls.__mro__
+        for name in ("Scene", "Integrator"))), None)
+    if made_in is None:
+        return None
+    return (f"{what} was loaded in Mitsuba variant {made_in!r}, and the variant is now {current!r}: Mitsuba's objects "
+            f"work in the variant they were made in; mi.set_variant({made_in!r}) to render it, or load it again")

@@ -42,3 +42,34 @@ def test_the_cli_called_from_a_session_leaves_its_variant_and_log_as_they_were(t
     assert "appenders True" in out, out
     assert "same image True" in out, out
     assert (tmp_path / "out.exr").exists()
+
+
+def test_a_scene_of_another_variant_is_named_as_such_by_rcqs_own_render_paths():
+    """A notebook loads ``absorb.xml`` in llvm_ad_rgb, switches to llvm_ad_mono (``mi.set_variant``) for another
+    scene, and renders the first one again through the calls the README gives: the integrator's own
+    ``scene.integrator().render(scene, 0)`` (for finite differences) and ``rcq.io.scene.render(scene)``.
+    Before: ``TypeError: eval(): incompatible function arguments ... Invoked with types: mitsuba.Emitter`` and
+    a bare ``AssertionError`` (Mitsuba's ``mi.render``, which rcq cannot reach, still says that). Now an
+    RcqError / SceneError names both variants and the call that renders it; back in llvm_ad_rgb the scene
+    renders the same image as before the switch (0 difference)."""
+    import mitsuba as mi
+    import numpy as np
+    import pytest
+
+    import rcq
+    from rcq.io.scene import render
+    from tests.conftest import scene_path
+
+    scene = mi.load_file(scene_path("absorb.xml"), res="8", spp="1")
+    before = render(scene)
+    rcq.set_variant("llvm_ad_mono")
+    try:
+        with pytest.raises(rcq.RcqError, match=r"'llvm_ad_rgb'.*now 'llvm_ad_mono'.*mi.set_variant\('llvm_ad_rgb'\)"):
+            scene.integrator().render(scene, 0)
+        with pytest.raises(rcq.SceneError, match=r"the scene was loaded in Mitsuba variant 'llvm_ad_rgb'"):
+            render(scene)
+        mono = mi.load_file(scene_path("absorb.xml"), res="8", spp="1")  # the current variant's scenes render
+        assert render(mono).shape == (8, 8, 1)
+    finally:
+        rcq.set_variant("llvm_ad_rgb")
+    assert np.array_equal(render(scene), before)

@@ -400,6 +400,11 @@ def check_scene(scene, spp=None, sensor: int = 0) -> None:
 
 def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
     """Render to a float32 (H, W, C) array; raycast scenes are checked first."""
+    from rcq.backend import other_variant
+
+    for obj, what in ((scene, "the scene"), (integrator, "the integrator")):
+        if obj is not None and other_variant(obj, what):
+            raise SceneError(other_variant(obj, what))
     integ = integrator if integrator is not None else scene.integrator()
     renderer = getattr(integ, "renderer", None)
     if renderer is not None:
