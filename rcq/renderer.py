@@ -436,6 +436,20 @@ class _ArrayTF:
         return getattr(self._tf, name)
 
 
+def _camera_pose(sensor):
+    """What places a sensor's rays' origins (:func:`~rcq.march.extent.sensor_ray_origins`): its world transform
+    and near clip (0.4 ms); None where the sensor has neither."""
+    try:
+        matrix = np.array(sensor.world_transform().matrix, dtype=np.float64).tobytes()
+    except Exception:  # noqa: BLE001 - a sensor plugin without a world transform
+        return None
+    near = getattr(sensor, "near_clip", None)
+    try:
+        return matrix, float(near()) if callable(near) else None
+    except Exception:  # noqa: BLE001
+        return matrix, None
+
+
 class VolumeRenderer:
     """Ray-casts one scene volume with a set of options."""
 
@@ -1023,9 +1037,14 @@ class VolumeRenderer:
         none) sees none of that volume from inside (volpath's rule, which raycast follows): said, with the
         fix (the sensor's ``medium``)."""
         sensor = self._sensor(scene)
-        key = (id(scene), id(sensor), None if sensor_medium is None else sensor_medium.ptr, self._grid_key)
+        # the camera's pose too: a camera moved by params.update() (into the volume, in a fly-through) is checked
+        # where it is now (review53: only its first pose was, and a camera moved inside said nothing)
+        key = (id(scene), id(sensor), None if sensor_medium is None else sensor_medium.ptr, self._grid_key,
+               _camera_pose(sensor))
         if sensor is None or key in self._camera_checked:
             return
+        if len(self._camera_checked) >= 256:  # a long session's many poses: what was checked long ago goes
+            self._camera_checked.clear()
         self._camera_checked.add(key)
         p = sensor_position(sensor)
         if p is None:

@@ -73,3 +73,34 @@ def test_a_scene_of_another_variant_is_named_as_such_by_rcqs_own_render_paths():
     finally:
         rcq.set_variant("llvm_ad_rgb")
     assert np.array_equal(render(scene), before)
+
+
+def test_a_camera_moved_into_the_volume_by_params_update_is_warned_about():
+    """An interactive fly-through: ``demo.xml`` (16x16) rendered from its camera outside the cube (no warning,
+    image mean 0.085), then ``params["to_world"] = look_at(origin=[0.1, 0.05, 0.2], ...)`` through
+    ``mi.traverse(scene.sensors()[0])`` and ``params.update()``, and rendered again: the volume vanished (mean
+    0.028: rays from a camera inside a shape its sensor does not name start outside every medium, volpath's
+    rule). Before: no warning, since the check ran once per scene and sensor, at its first pose; the same pose
+    in a freshly loaded scene warns. Now the pose is part of what was checked: the moved camera gets the
+    warning that names the fix (the sensor's ``medium``)."""
+    import warnings
+
+    import mitsuba as mi
+    import numpy as np
+
+    from tests.conftest import scene_path
+
+    scene = mi.load_file(scene_path("demo.xml"), res="16", spp="1")
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        outside = np.array(mi.render(scene))
+    assert not [w for w in seen if "is inside shape" in str(w.message)]
+    params = mi.traverse(scene.sensors()[0])
+    params["to_world"] = mi.ScalarTransform4f().look_at(origin=[0.1, 0.05, 0.2], target=[0, 0, 0], up=[0, 1, 0])
+    params.update()
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        inside = np.array(mi.render(scene))
+    said = [str(w.message) for w in seen if "is inside shape" in str(w.message)]
+    assert len(said) == 1 and "medium" in said[0], [str(w.message) for w in seen]
+    assert inside.mean() < 0.5 * outside.mean()  # the case warned about: the volume is not seen from inside
