@@ -274,8 +274,9 @@ def colour_bound(plan: MarchPlan, lights, environment: float = 0.0) -> float:
     return top * (v(opts.ambient) + v(opts.diffuse) * E) + v(opts.specular) * E
 
 
-#: an envmap's largest texel by its data array's JIT index (the last one asked)
-_ENV_MAX: dict[int, float] = {}
+#: an envmap's largest texel: the last data array asked, held (a JIT index is reused once its array is freed: a
+#: scene loaded after another took its envmap's largest, review53), and that largest
+_ENV_MAX: dict[str, tuple] = {}
 
 
 def environment_bound(scene) -> float:
@@ -293,11 +294,11 @@ def environment_bound(scene) -> float:
         return float(np.max(np.asarray(params["radiance.value"], np.float64)))
     if {"data", "scale"} <= keys:
         data = params["data"]  # the texels' largest, once per data array (a render each frame would copy them)
-        top = _ENV_MAX.get(data.array.index)
-        if top is None:
+        held, top = _ENV_MAX.get("last", (None, None))  # one tuple: two threads' scenes never mix array and value
+        if held is None or held.index != data.array.index:
             top = float(dr.max(data.array)[0]) if dr.width(data.array) else 0.0
-            _ENV_MAX.clear()
-            _ENV_MAX[data.array.index] = top
+            # its variable, held (the traversed object is the emitter's own, which params.update() refills in place)
+            _ENV_MAX["last"] = (type(data.array)(data.array), top)
         return top * float(np.max(np.asarray(params["scale"])))
     n = 64
     u, v = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n)

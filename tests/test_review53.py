@@ -104,3 +104,46 @@ def test_a_camera_moved_into_the_volume_by_params_update_is_warned_about():
     said = [str(w.message) for w in seen if "is inside shape" in str(w.message)]
     assert len(said) == 1 and "medium" in said[0], [str(w.message) for w in seen]
     assert inside.mean() < 0.5 * outside.mean()  # the case warned about: the volume is not seen from inside
+
+
+def _envmap_scene(level: float):
+    import mitsuba as mi
+    import numpy as np
+
+    T = mi.ScalarTransform4f
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "raycast", "accumulation_bits": 12, "compositing": "back_to_front"},
+        "s0": {"type": "perspective", "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0]),
+               "film": {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}}},
+        "env": {"type": "envmap", "bitmap": mi.Bitmap(np.full((8, 16, 3), level, np.float32))},
+        "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": {
+            "type": "heterogeneous", "albedo": 0.0, "sigma_t": {
+                "type": "gridvolume", "grid": mi.VolumeGrid(np.full((8, 8, 8, 1), 0.5, np.float32)),
+                "to_world": T().translate([-1, -1, -1]).scale(2)}}}})
+
+
+def test_a_scene_loaded_after_another_gets_its_own_envmaps_brightness():
+    """A service renders request after request in one process: each loads a scene with an ``envmap`` and
+    ``accumulation_bits=12, compositing=back_to_front`` (the fixed-point buffer gets the integer bits the
+    environment behind the volume needs), renders it and lets it go. A first scene's envmap of 0.5, then one
+    of 8. Before: the envmap's largest texel was cached by its data array's JIT index, which Dr.Jit gave the
+    second envmap again once the first was freed (index 203 both times): the second image was drawn with the
+    first one's bound, its environment clipped (corner pixel 0.78 instead of 6.23). Now the cache holds the
+    array it measured (its index cannot be reused while held): each image equals that of a fresh process."""
+    import mitsuba as mi
+    import numpy as np
+
+    from rcq import renderer
+
+    def request(level):
+        scene = _envmap_scene(level)
+        return np.array(mi.render(scene))
+
+    for level in (0.5, 8.0, 0.5):
+        img = request(level)
+        renderer._ENV_MAX.clear()  # what a fresh process has
+        fresh = request(level)
+        assert np.array_equal(img, fresh), (level, img[0, 0], fresh[0, 0])
+        if level == 8.0:
+            assert img[0, 0, 0] > 6.0  # the environment of 8 seen through the volume's edge: not clipped
