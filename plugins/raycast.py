@@ -89,6 +89,19 @@ def _refuse_other_variant(integrator) -> None:
         raise RcqError(f"raycast: {said}")
 
 
+def _sensor_forgotten(method):
+    """``method`` (a derivative, which notes its sensor for the march) with the noted sensor dropped after it, as
+    ``render`` drops it: a later ``sample`` of rays of one's own shades for the scene's first sensor, not for
+    the last gradient's (review53: 0.077 off in an order='pre' Phong scene after a gradient of sensor 1)."""
+    @functools.wraps(method)
+    def forgetting(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            self.renderer.sensor = None
+    return forgetting
+
+
 def _one_thread_at_a_time(method):
     """``method`` under the integrator's lock (see ``RaycastIntegrator.__init__``)."""
     @functools.wraps(method)
@@ -239,6 +252,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     forward_loop_mode = None
 
     @_one_thread_at_a_time
+    @_sensor_forgotten
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         """Forward mode: the image's derivative along the gradients set on the parameters
         (``dr.set_grad``), by forward-mode AD through the march (a symbolic loop)."""
@@ -260,6 +274,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         return dr.grad(image)  # outside suspend_grad, which reads gradients as zero
 
     @_one_thread_at_a_time
+    @_sensor_forgotten
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         """Reverse mode: ``grad_in`` (the image's adjoint) into the parameters' gradients, by the
         adjoint replay of :mod:`rcq.march.adjoint` (memory independent of the steps)."""
@@ -313,7 +328,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             # render, not at dr.backward after it
             try:
                 self.renderer.check_gradients(scene)
-            except Exception:
+            except BaseException:  # a Ctrl-C while it reads a large grid too
                 self.renderer.sensor = None
                 raise
             self._rendering.depth = 1

@@ -147,3 +147,47 @@ def test_a_scene_loaded_after_another_gets_its_own_envmaps_brightness():
         assert np.array_equal(img, fresh), (level, img[0, 0], fresh[0, 0])
         if level == 8.0:
             assert img[0, 0, 0] > 6.0  # the environment of 8 seen through the volume's edge: not clipped
+
+
+def test_rays_of_ones_own_after_a_gradient_or_an_interrupt_shade_for_the_first_sensor(monkeypatch):
+    """An order='pre' Phong scene (a linear TF, a sun) with two cameras: the user takes a gradient of the second
+    camera's image (``mi.render(scene, params, sensor=1)``, ``dr.backward``), then calls the integrator's
+    ``sample(scene, sampler, ray)`` on rays of their own (Mitsuba's SamplingIntegrator API), which shades the
+    pre-classified voxels for the scene's first sensor, as a fresh integrator does. Before: the gradient pass
+    left its sensor noted on the renderer, and these rays were shaded for the second camera's view: 0.077 off
+    the fresh integrator's radiance (a Ctrl-C while ``mi.render`` checked a large grid, before Mitsuba's
+    render, left it noted too). Now both drop it, as ``render`` does: 6e-8 (float rounding)."""
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+    import pytest
+
+    from tests.test_review3 import COLOR, PTS, _blob, _persp, _scene
+
+    d = _scene(_blob(), {"tf": "linear", "tf_points": PTS, "order": "pre", "shading": "phong"}, sun=True,
+               sensor=_persp((8, 8)), sensor2=_persp((8, 8), origin=(-3, 1, 3)))
+    scene = mi.load_dict(d)
+    rc = scene.integrator()
+    o = mi.Point3f([0.5, 0.3, 0.6], [0.8, 0.6, 0.2], [4.5, 4.5, 4.5])
+    ray = mi.Ray3f(o, dr.normalize(mi.Vector3f(0, 0, 0) - o))
+
+    def own_rays(integrator):
+        sampler = mi.load_dict({"type": "independent"})
+        sampler.seed(0, 3)
+        return np.array(integrator.sample(scene, sampler, ray)[0])
+
+    fresh = own_rays(mi.load_dict(dict(d["integrator"])))
+    params = mi.traverse(scene)
+    dr.enable_grad(params[COLOR])
+    params.update()
+    dr.backward(dr.mean(mi.render(scene, params, sensor=1, seed=1)))
+    assert np.abs(own_rays(rc) - fresh).max() < 1e-6
+
+    def interrupted(scene):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(rc.renderer, "check_gradients", interrupted)
+    with pytest.raises((KeyboardInterrupt, RuntimeError)):
+        mi.render(scene, sensor=1)
+    monkeypatch.undo()
+    assert rc.renderer.sensor is None
+    assert np.abs(own_rays(rc) - fresh).max() < 1e-6
