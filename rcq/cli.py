@@ -930,6 +930,16 @@ def _no_unhandled_interrupt_noted() -> None:
     exec("None", {})  # a constant string, for its side effect above
 
 
+def _spawned_child_importing_main() -> bool:
+    """Whether this process is one that multiprocessing's spawn (a ``--workers`` cluster's Dask workers) is
+    starting, importing the parent's main script as ``__mp_main__``: a script that calls :func:`main` at its
+    top level ran the whole command again in each worker (review53: a sweep rendered by every worker, into the
+    same folder; with 2 workers "Nanny failed to start")."""
+    import multiprocessing
+
+    return bool(getattr(multiprocessing.current_process(), "_inheriting", False))
+
+
 def main(argv=None) -> int:
     try:
         return _main(argv)
@@ -945,6 +955,12 @@ def _main(argv) -> int:
 
         if sigint_held.release():  # a Ctrl-C while the command started (importing rcq.cli)
             return _interrupted(KeyboardInterrupt(STARTING), argv)
+        if _spawned_child_importing_main():
+            print("rcq: error: this process is a worker that Python's multiprocessing (Dask's --workers) is starting: "
+                  "it imports your script again, and the script called rcq at its top level; put that code under "
+                  "`if __name__ == \"__main__\":` (the command itself runs in the script's own process)",
+                  file=sys.stderr)
+            return 2
         try:
             parser = build_parser()
             parser.argv = list(sys.argv[1:] if argv is None else argv)

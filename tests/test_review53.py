@@ -191,3 +191,30 @@ def test_rays_of_ones_own_after_a_gradient_or_an_interrupt_shade_for_the_first_s
     monkeypatch.undo()
     assert rc.renderer.sensor is None
     assert np.abs(own_rays(rc) - fresh).max() < 1e-6
+
+
+_SCRIPT_WITHOUT_MAIN_GUARD = r"""
+import rcq
+from rcq import cli
+
+rc = cli.main(["sweep", "iso", "--param", "samples_per_voxel=1,2", "-D", "res=8", "-o", "sw", "-q", "--workers", "1"])
+print("rc", rc, flush=True)
+"""
+
+
+def test_a_script_that_starts_workers_without_a_main_guard_is_told_to_add_one(tmp_path):
+    """A batch script calls ``rcq.cli.main(["sweep", ..., "--workers", "N"])`` at its top level, without
+    ``if __name__ == "__main__":``. Dask starts its workers by spawning Python, which imports the script
+    again in each of them (as ``__mp_main__``): before, every worker ran the whole sweep itself, into the
+    same folder (1 worker: its run refused by the folder's lock, "another rcq run is writing into 'sw'"; 2
+    workers: the command failed, "rcq: error: Nanny failed to start."). Now rcq's main() in a worker that is
+    still starting does nothing but say, in one line, to put the code under the guard (exit 2 there); the
+    script's own command runs on and writes its 2 renders (exit 0)."""
+    script = tmp_path / "batch.py"
+    script.write_text(_SCRIPT_WITHOUT_MAIN_GUARD, encoding="utf-8")
+    run = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert 'if __name__ == "__main__":' in run.stderr, run.stderr[-2000:]
+    assert "another rcq run" not in run.stderr and "Nanny" not in run.stderr, run.stderr[-2000:]
+    assert run.stdout.count("rc 2") == 1 and run.stdout.count("rc 0") == 1, run.stdout
+    assert (tmp_path / "sw" / "results.json").exists()
