@@ -283,8 +283,9 @@ def colour_bound(plan: MarchPlan, lights, environment: float = 0.0) -> float:
     return top * (v(opts.ambient) + v(opts.diffuse) * E) + v(opts.specular) * E
 
 
-#: an envmap's largest texel by its data array (rcq.volume.grid.HeldArray; the last one asked)
-_ENV_MAX: dict = {}
+#: an envmap's largest texel: the last data array asked, held (a JIT index is reused once its array is freed: a
+#: scene loaded after another took its envmap's largest, review53), and that largest
+_ENV_MAX: dict[str, tuple] = {}
 #: the class names of environment emitters without sample_direction already warned of
 _UNSAMPLED_WARNED: set[str] = set()
 
@@ -306,11 +307,11 @@ def environment_bound(scene) -> float:
         return float(np.max(np.asarray(params["radiance.value"], np.float64)))
     if {"data", "scale"} <= keys:
         data = params["data"]  # the texels' largest, once per data array (a render each frame would copy them)
-        top = _ENV_MAX.get(HeldArray(data.array))  # held: a freed array's index names the next one made
-        if top is None:
+        held, top = _ENV_MAX.get("last", (None, None))  # one tuple: two threads' scenes never mix array and value
+        if held is None or held.index != data.array.index:
             top = float(dr.max(data.array)[0]) if dr.width(data.array) else 0.0
-            _ENV_MAX.clear()
-            _ENV_MAX[HeldArray(data.array)] = top
+            # its variable, held (the traversed object is the emitter's own, which params.update() refills in place)
+            _ENV_MAX["last"] = (type(data.array)(data.array), top)
         return top * float(np.max(np.asarray(params["scale"])))
     sampled = samples_directions(env)
     n = 64 if sampled else 256
@@ -456,6 +457,20 @@ class _ArrayTF:
 
     def __getattr__(self, name):
         return getattr(self._tf, name)
+
+
+def _camera_pose(sensor):
+    """What places a sensor's rays' origins (:func:`~rcq.march.extent.sensor_ray_origins`): its world transform
+    and near clip (0.4 ms); None where the sensor has neither."""
+    try:
+        matrix = np.array(sensor.world_transform().matrix, dtype=np.float64).tobytes()
+    except Exception:  # noqa: BLE001 - a sensor plugin without a world transform
+        return None
+    near = getattr(sensor, "near_clip", None)
+    try:
+        return matrix, float(near()) if callable(near) else None
+    except Exception:  # noqa: BLE001
+        return matrix, None
 
 
 class VolumeRenderer:
@@ -1045,9 +1060,14 @@ class VolumeRenderer:
         none) sees none of that volume from inside (volpath's rule, which raycast follows): said, with the
         fix (the sensor's ``medium``)."""
         sensor = self._sensor(scene)
-        key = (id(scene), id(sensor), None if sensor_medium is None else sensor_medium.ptr, self._grid_key)
+        # the camera's pose too: a camera moved by params.update() (into the volume, in a fly-through) is checked
+        # where it is now (review53: only its first pose was, and a camera moved inside said nothing)
+        key = (id(scene), id(sensor), None if sensor_medium is None else sensor_medium.ptr, self._grid_key,
+               _camera_pose(sensor))
         if sensor is None or key in self._camera_checked:
             return
+        if len(self._camera_checked) >= 256:  # a long session's many poses: what was checked long ago goes
+            self._camera_checked.clear()
         self._camera_checked.add(key)
         p = sensor_position(sensor)
         if p is None:
