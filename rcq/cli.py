@@ -873,6 +873,20 @@ def _mitsuba_kept():
 
 
 @contextlib.contextmanager
+def _progress_kept():
+    """rcq's progress settings as they were before the command (it configures them from its own stderr and
+    ``-q``): a program that calls :func:`main` with stderr no terminal was left with plain progress lines
+    every 20 s in its later sweeps and studies (review53)."""
+    from rcq.analysis import progress
+
+    before = (progress._enabled, progress._lines)
+    try:
+        yield
+    finally:
+        progress.configure(*before)
+
+
+@contextlib.contextmanager
 def _threads_kept():
     """Dr.Jit's thread count as it was before the command (``-t N`` sets it for the command alone): a
     program that calls :func:`main` keeps its own (left at 1, Mitsuba 3.9.1's OpenEXR reader then waits
@@ -980,7 +994,8 @@ def _main(argv) -> int:
                 raise OptionError(not_utf8(arg, "argument"))
         import warnings
 
-        with warnings.catch_warnings(), _threads_kept(), _mitsuba_kept(), _sigterm_as_interrupt():  # all restored after
+        with warnings.catch_warnings(), _threads_kept(), _mitsuba_kept(), _progress_kept(), \
+                _sigterm_as_interrupt():  # all restored after
             warnings.showwarning = lambda message, *_, **__: _warn(str(message))  # as lines of rcq's own
             return args.func(args)
     except SystemExit:

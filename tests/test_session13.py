@@ -171,3 +171,18 @@ def test_the_preintegration_table_skipping_transparent_sub_segments_is_the_same_
             assert np.array_equal(a.view(np.uint32), b.view(np.uint32)), (name, n, length)
             if name == "thin window":
                 assert np.count_nonzero(a) > 0
+
+
+def test_cli_main_called_from_python_leaves_the_progress_settings_as_they_were(tmp_path, monkeypatch):
+    """A program calls `rcq.cli.main(["render", ...])` with stderr no terminal (a notebook's log, a pipe): the
+    command configured plain progress lines for itself and left them on, so the program's later sweeps and
+    studies printed a line every 20 s on stderr (review53's found item). Now the settings are put back."""
+    from rcq import cli
+    from rcq.analysis import progress
+
+    monkeypatch.chdir(tmp_path)
+    for before in ((False, False), (True, False)):
+        progress.configure(*before)
+        assert cli.main(["render", "demo", "-D", "res=4", "-o", str(tmp_path / "d.png")]) == 0
+        assert (progress._enabled, progress._lines) == before
+    progress.configure(False, False)
