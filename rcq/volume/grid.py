@@ -553,6 +553,25 @@ def _check_finite(data: np.ndarray) -> None:
         )
 
 
+#: the largest |sigma_t| and |sigma_t * scale| of a gridvolume taken: half float32's largest value. Above it
+#: Mitsuba's own lookup overflows to inf (its trilinear weights round up: at float32's largest value about a
+#: quarter of the lookups of a constant grid were inf; a product above float32's range is inf everywhere)
+F32_HALF_MAX = float(np.finfo(np.float32).max) / 2
+
+
+def _check_float32_range(data: np.ndarray, scale: float) -> None:
+    """SceneError where the gridvolume's values, or its extinction ``scale * sigma_t``, lie beyond what
+    float32 lookups hold without overflowing (:data:`F32_HALF_MAX`): Mitsuba's medium returns inf there."""
+    largest = float(np.abs(data).max(initial=0.0))
+    extinction = largest * abs(scale)
+    if largest > F32_HALF_MAX or extinction > F32_HALF_MAX:
+        raise SceneError(
+            f"the 'sigma_t' grid's largest magnitude {largest:g} times the medium's 'scale' {scale:g} is "
+            f"{extinction:g}, beyond the {F32_HALF_MAX:.4g} that float32 lookups hold (Mitsuba's own gridvolume "
+            f"and medium return inf there): rescale the data or the 'scale' (an extinction of 1e30 per world "
+            f"unit is opaque at any voxel size)")
+
+
 def _grid_of(shape, data_format: str) -> Grid:
     """The interior medium of ``shape`` as a grid, checked, stored for its lookup."""
     med = shape.interior_medium()
@@ -605,6 +624,7 @@ def _grid_of(shape, data_format: str) -> Grid:
     )
     del data  # the grid holds it; store() may replace it by a view of the padded copy
     if not homogeneous:
+        _check_float32_range(grid.data, grid.scale)
         grid.checked_alone = _check_against_mitsuba(grid, med)
         grid.signature = _volume_signature(params)
     grid.store(data_format, device=device)
