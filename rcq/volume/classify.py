@@ -141,12 +141,7 @@ def classify_voxels(grid: Grid, opts: RaycastOptions, lights, view, pad: int = 0
     With ``pad`` > 0: the flat array of the grid padded by ``pad`` voxels on
     every side (border voxels repeated), for :class:`~rcq.volume.lookup.ChannelLookup`.
     """
-    u, x = _voxel_points(grid, pad)
-    tex = grid.lookup
-    if opts.needs_gradient:
-        v, g = gradient(tex, u, grid.resolution, _matrix3(grid), with_value=True)
-    else:
-        v, g = tex.eval(u)[0], None
+    v, g, x = voxel_values(grid, opts, pad)
     color, alpha = _classify_value(opts.tf, v, g, grid.voxel_length)
     V = view_vector(view)
     color = _shade(opts, color, g, V, x, lights)
@@ -191,13 +186,13 @@ def classify_voxels_ref(grid: Grid, opts: RaycastOptions, lights, view) -> np.nd
 
 
 def voxel_values(grid: Grid, opts: RaycastOptions, pad: int = 0):
-    """``(v, g, x)`` of every voxel as :func:`classify_voxels` reads them (padded by ``pad``): the value,
-    the world gradient (None where the options need none) and the world point."""
+    """``(v, g, x)`` of every voxel as :func:`classify_voxels` reads them (padded by ``pad``): the value
+    (the voxel's stored value itself), the world gradient (None where the options need none) and the
+    world point."""
     u, x = _voxel_points(grid, pad)
-    if opts.needs_gradient:
-        v, g = gradient(grid.lookup, u, grid.resolution, _matrix3(grid), with_value=True)
-    else:
-        v, g = grid.lookup.eval(u)[0], None
+    # the voxels' own values (a lookup at the float32 centres can mix in a neighbour: DataLookup.voxels)
+    v = grid.lookup.voxels(pad)
+    g = gradient(grid.lookup, u, grid.resolution, _matrix3(grid)) if opts.needs_gradient else None
     return v, g, x
 
 

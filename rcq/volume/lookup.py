@@ -514,6 +514,27 @@ class DataLookup:
         base, w = self._cell(p)
         return [_trilinear(self._fetch, base, w, self.strides)]
 
+    def _voxel_index(self, coords):
+        """The array index of the voxels at padded coordinates ``coords`` (x, y, z; ``mi.UInt32``)."""
+        cx, cy, cz = coords
+        _, sy, sz = self.strides
+        return cx + cy * sy + cz * sz
+
+    def voxels(self, pad: int = 0):
+        """The stored value of every voxel of the grid padded by ``pad`` voxels on every side (the padding
+        repeats the border voxels), flat (Z, Y, X) order, read as they are: no interpolation. A lookup at the
+        float32 voxel centre :math:`(i + 1/2)/N` is not always the voxel itself: for N not a power of two
+        :math:`u N - 1/2` can miss i by an ulp, and the lerp mixes in a neighbour (measured up to 1.4e-6 on
+        a 13 x 11 x 7 grid of values in [0, 1], which a steep TF turns into a jump of its opacity)."""
+        X, Y, Z = self.res
+        PX, PY, PZ = X + 2 * pad, Y + 2 * pad, Z + 2 * pad
+        idx = dr.arange(mi.UInt32, PX * PY * PZ)
+        coords = []
+        for flat, n in ((idx % PX, X), ((idx // PX) % PY, Y), (idx // (PX * PY), Z)):
+            # flat - pad clipped to [0, n - 1], in unsigned arithmetic, then moved into the stored padding
+            coords.append(dr.minimum(dr.maximum(flat, pad) - pad, n - 1) + PAD)
+        return self._fetch(self._voxel_index(coords))
+
     def cell(self, p):
         """``(v, base, (fx, fy, fz))``: the value at unit-cube points p (clamped borders, as :meth:`eval`), the
         base index of its cell in the padded array and the weights; the value's derivative in corner

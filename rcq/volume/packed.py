@@ -142,6 +142,9 @@ class PackedLookup(DataLookup):
         word = dr.gather(mi.UInt32, self.array, idx >> 1)
         return half_to_float(word >> ((idx & 1) << 4), False)
 
+    def _voxel_index(self, coords):
+        return self._term(coords[0], 0) + self._term(coords[1], 1) + self._term(coords[2], 2)
+
     def _term(self, X, axis: int):
         """The part of a voxel's index that its padded coordinate X along ``axis`` gives."""
         local = X & (BRICK - 1)
