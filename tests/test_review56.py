@@ -96,3 +96,41 @@ def test_pre_classification_reads_each_voxels_own_value():
     _, T_ref = march_ref(grid, opts, o, d)
     assert np.quantile(np.abs(np.array(T, dtype=np.float64) - T_ref), 0.99) < 1e-5
 
+
+def test_a_grid_of_values_near_float32s_smallest_normal_is_refused_by_name():
+    """A user stores extinction in tiny units (voxels of 0, 1e-45, 1e-40 and 1e-38: float32 subnormals and
+    its smallest normals) and brings it to 0.1 per world unit with the medium's ``scale`` 1e37. Mitsuba's
+    gridvolume flushes every weight-times-value product below 1.2e-38 to 0, so its own lookups lose whole
+    values (it read 0 where the trilinear value was 0.1 after scaling). Before: "the grid as reconstructed
+    disagrees with Mitsuba's own gridvolume ... (max differences trilinear/clamp 0.1, ...); please report
+    this scene". Now: refused naming the largest magnitude, the floor 2^-106 and the remedy (a power of
+    two into the data, out of the scale); the same grid times 2^100 at scale 1e37 / 2^100 renders, finite,
+    equal to march_ref within 1e-6 (and a grid with 1.0 besides subnormals is taken, as before)."""
+    from rcq.march.march import march
+    from rcq.march.march_ref import march_ref
+    from rcq.options import RaycastOptions
+    from rcq.renderer import make_plan
+    from rcq.volume.grid import find_grid
+
+    rng = np.random.default_rng(11)
+    data = rng.choice([0.0, 1e-45, 1e-40, 1e-38], size=(5, 6, 7)).astype(np.float32)
+    with pytest.raises(SceneError) as e:
+        find_grid(mi.load_dict(grid_scene(data, scale=1e37)))
+    msg = str(e.value)
+    assert "please report" not in msg and "largest magnitude is 1e-38" in msg and "2^-106" in msg
+    assert "'scale'" in msg
+    up = (data.astype(np.float64) * 2.0**100).astype(np.float32)
+    grid = find_grid(mi.load_dict(grid_scene(up, scale=1e37 / 2.0**100)))
+    opts = RaycastOptions(termination=0.0)
+    n = 200
+    o = np.c_[rng.uniform(-0.9, 0.9, (n, 2)), np.full(n, 5.0)]
+    d = np.tile([0.0, 0.0, -1.0], (n, 1))
+    _, T, _ = march(make_plan(grid, opts), mi.Point3f(*o.T.astype(np.float32)),
+                    mi.Vector3f(*d.T.astype(np.float32)), mi.Float(np.inf), True)
+    T = np.array(T, dtype=np.float64)
+    _, T_ref = march_ref(grid, opts, o, d)
+    assert np.all(np.isfinite(T)) and T.min() < 0.99
+    assert np.abs(T - T_ref).max() < 1e-6
+    mixed = data.copy()
+    mixed[0, 0, 0] = 1.0
+    find_grid(mi.load_dict(grid_scene(mixed)))

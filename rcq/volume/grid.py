@@ -557,12 +557,25 @@ def _check_finite(data: np.ndarray) -> None:
 #: Mitsuba's own lookup overflows to inf (its trilinear weights round up: at float32's largest value about a
 #: quarter of the lookups of a constant grid were inf; a product above float32's range is inf everywhere)
 F32_HALF_MAX = float(np.finfo(np.float32).max) / 2
+#: the smallest largest |sigma_t| of a gridvolume taken (2^-106 = 1.2e-32): Mitsuba's lookups flush every
+#: weight-times-value product below float32's smallest normal (1.2e-38) to 0, an error of up to 8 of those
+#: per lookup, so a grid whose values all lie near it loses whole values (a grid of 0, 1e-45, 1e-40 and
+#: 1e-38 read 0 where the voxels' trilinear value was 1e-38); from here on the loss stays below 1e-5 of
+#: the largest value
+F32_DATA_FLOOR = 2.0**-106
 
 
 def _check_float32_range(data: np.ndarray, scale: float) -> None:
     """SceneError where the gridvolume's values, or its extinction ``scale * sigma_t``, lie beyond what
-    float32 lookups hold without overflowing (:data:`F32_HALF_MAX`): Mitsuba's medium returns inf there."""
+    float32 lookups hold without overflowing (:data:`F32_HALF_MAX`): Mitsuba's medium returns inf there;
+    or where its largest magnitude lies below :data:`F32_DATA_FLOOR`, where Mitsuba's lookups lose it."""
     largest = float(np.abs(data).max(initial=0.0))
+    if 0.0 < largest < F32_DATA_FLOOR:
+        raise SceneError(
+            f"the 'sigma_t' grid's largest magnitude is {largest:g}, below the {F32_DATA_FLOOR:.2g} (2^-106) "
+            f"that float32 lookups keep: Mitsuba's own gridvolume flushes products below float32's smallest "
+            f"normal (1.2e-38) to 0 and loses such values; multiply the data by a power of two and divide "
+            f"the medium's 'scale' by it (scale {scale:g})")
     extinction = largest * abs(scale)
     if largest > F32_HALF_MAX or extinction > F32_HALF_MAX:
         raise SceneError(
