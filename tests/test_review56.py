@@ -134,3 +134,32 @@ def test_a_grid_of_values_near_float32s_smallest_normal_is_refused_by_name():
     mixed = data.copy()
     mixed[0, 0, 0] = 1.0
     find_grid(mi.load_dict(grid_scene(mixed)))
+
+
+def test_shading_of_data_whose_gradient_overflows_float32_is_refused_not_nan():
+    """A user renders a 6^3 grid of -1e38, 0 and 1e38 (within what a gridvolume holds) with a window TF and
+    ``shading="phong"`` under a directional light. The central differences reach 2e38 x 6 / 2 = 6e38,
+    beyond float32: a gradient component is inf and the normal g / max|g_i| is inf * 0 = NaN. Before: the
+    image held NaN pixels, silently (post and pre alike; a levoy TF, which reads |g|, the same). Now:
+    refused naming the option, the data's span and the gradient bound; values of 1e30 render, finite."""
+    from rcq.errors import OptionError
+
+    rng = np.random.default_rng(0)
+    for top, ok in ((1e38, False), (1e30, True)):
+        data = rng.choice([-top, 0.0, top], size=(6, 6, 6))
+        for order in ("post", "pre"):
+            integrator = {"type": "raycast", "termination": 0.0, "tf": "window", "tf_lo": 0.5 * top,
+                          "tf_hi": top, "tf_alpha": 0.5, "shading": "phong", "order": order}
+            d = grid_scene(np.asarray(data, np.float32), integrator=integrator, res=(8, 8))
+            d["light"] = {"type": "directional", "direction": [0.3, -1.0, -0.5], "irradiance": 1.0}
+            scene = mi.load_dict(d)
+            if ok:
+                img = np.array(mi.render(scene), dtype=np.float64)
+                assert np.all(np.isfinite(img)) and img.max() > 0.1
+                continue
+            with pytest.raises(Exception) as e:
+                mi.render(scene)
+            assert isinstance(e.value.__cause__, OptionError)
+            msg = str(e.value.__cause__)
+            assert "shading='phong' needs the data's gradient" in msg and "spanning 2e+38" in msg
+

@@ -17,10 +17,13 @@ renderer caches it) and its float64 twin is :func:`classify_voxels_ref`.
 
 from __future__ import annotations
 
+import math
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.errors import OptionError
 from rcq.optics.shade import blinn_phong, blinn_phong_ref, gradient_norm, view_vector
 from rcq.options import RaycastOptions
 from rcq.volume.gradient import gradient, gradient_ref
@@ -30,6 +33,26 @@ from rcq.volume.lookup import PAD, ChannelLookup
 
 def _matrix3(grid: Grid):
     return grid.to_local[:3, :3].tolist()
+
+
+def check_gradient_range(grid: Grid, opts: RaycastOptions) -> None:
+    r"""OptionError where the data's gradient can overflow float32: the central differences
+    :math:`(v(u + e_k/N_k) - v(u - e_k/N_k))\,N_k/2` reach the data's span times N_k/2, the world gradient
+    the sum of those times the unit-cube matrix; beyond :data:`rcq.volume.grid.F32_HALF_MAX` a component
+    is inf and the normal (g / max|g_i|) NaN (values of +-1e38 on a 6^3 grid: NaN pixels)."""
+    from rcq.volume.grid import F32_HALF_MAX
+
+    lo, hi = grid.value_range()
+    span = hi - lo
+    du = span * np.array(grid.resolution, dtype=np.float64) / 2.0
+    g = (np.abs(grid.to_local[:3, :3]) * du[:, None]).sum(axis=0)
+    bound = max(float(du.max()), float(g.max()) * math.sqrt(3.0))
+    if bound > F32_HALF_MAX:
+        what = f"shading={opts.shading!r}" if opts.shading != "none" else "a gradient TF (levoy)"
+        raise OptionError(
+            f"raycast: {what} needs the data's gradient, and values spanning {span:g} over voxels of "
+            f"{grid.voxel_length:g} world units give gradients up to about {bound:g}, beyond the "
+            f"{F32_HALF_MAX:.4g} float32 holds (the normals would be NaN); rescale the data (and the TF's values)")
 
 
 def _classify_value(tf, v, g, h):
@@ -48,6 +71,8 @@ def _shade(opts, color, g, V, x, lights):
 def post_classifier(grid: Grid, opts: RaycastOptions, lights):
     tex, res, A, h = grid.lookup, grid.resolution, _matrix3(grid), grid.voxel_length
     need_g = opts.needs_gradient
+    if need_g:
+        check_gradient_range(grid, opts)
 
     def classify(p, x, V):
         if need_g:
@@ -189,6 +214,8 @@ def voxel_values(grid: Grid, opts: RaycastOptions, pad: int = 0):
     """``(v, g, x)`` of every voxel as :func:`classify_voxels` reads them (padded by ``pad``): the value
     (the voxel's stored value itself), the world gradient (None where the options need none) and the
     world point."""
+    if opts.needs_gradient:
+        check_gradient_range(grid, opts)
     u, x = _voxel_points(grid, pad)
     # the voxels' own values (a lookup at the float32 centres can mix in a neighbour: DataLookup.voxels)
     v = grid.lookup.voxels(pad)

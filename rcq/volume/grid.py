@@ -63,6 +63,14 @@ class Grid:
     #: fewer cache misses); False: :class:`rcq.volume.lookup.DataLookup`, e.g. to differentiate
     packed: bool = True
     _rows: object = field(default=None, repr=False)  # row_lookup()'s, when lookup is packed
+    _value_range: tuple | None = field(default=None, repr=False)  # value_range()'s
+
+    def value_range(self) -> tuple[float, float]:
+        """The data's (min, max) as floats, computed once (the data of a grid are not changed in place:
+        new values make a new Grid, :func:`_rebound`)."""
+        if self._value_range is None:
+            self._value_range = (float(self.data.min()), float(self.data.max()))
+        return self._value_range
 
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -486,6 +494,7 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
         return None
     data = data[..., 0]
     _check_finite(data)
+    _check_float32_range(data, _scale(params))
     old.lookup = old._rows = None  # free the old storage before the new one is made
     # the medium's constant albedo and phase function read again, as the scale (params.update() of each)
     albedo, albedo_rgb = _albedo(params, old.albedo)
