@@ -163,3 +163,21 @@ def test_shading_of_data_whose_gradient_overflows_float32_is_refused_not_nan():
             msg = str(e.value.__cause__)
             assert "shading='phong' needs the data's gradient" in msg and "spanning 2e+38" in msg
 
+
+def test_preintegration_of_data_spanning_above_1e30_is_not_black():
+    """A user renders a 6^3 grid of -1e38, 0 and 1e38 with a window TF [0.5e38, 1e38] and
+    ``order="preintegrated"``. The table's lookup scale (N - 1) / span / N was 255 / 2e38 / 256 = 5e-39, a
+    float32 subnormal that the backend flushes to 0: every segment read the table's first column (back
+    value -1e38: opacity 0). Before: the image was black (max 0) while post gave 0.94. Now the power of
+    two 2^64 is taken out of the scale first: the image equals that of the same grid and window times
+    2^-100 (values of 8e7, where the scale was normal) within 1e-5, and its max is 0.936."""
+    rng = np.random.default_rng(0)
+    data = rng.choice([-1e38, 0.0, 1e38], size=(6, 6, 6))
+    imgs = []
+    for k in (1.0, 2.0**-100):
+        integrator = {"type": "raycast", "termination": 0.0, "tf": "window", "tf_lo": 0.5e38 * k,
+                      "tf_hi": 1e38 * k, "tf_alpha": 0.5, "order": "preintegrated"}
+        scene = mi.load_dict(grid_scene(np.asarray(data * k, np.float32), integrator=integrator, res=(8, 8)))
+        imgs.append(np.array(mi.render(scene), dtype=np.float64))
+    assert np.all(np.isfinite(imgs[0])) and imgs[1].max() > 0.5
+    assert np.abs(imgs[0] - imgs[1]).max() < 1e-5

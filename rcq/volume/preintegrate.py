@@ -118,13 +118,20 @@ class PreintegrationTable:
         span = max(self.hi - self.lo, 1e-30)
         # Texel centres at (i + 0.5)/n hold the grid values lo + i step.
         self._lo = dr.opaque(mi.Float, self.lo)
-        self._scale = dr.opaque(mi.Float, (self.n - 1) / span / self.n)
+        scale, pre = (self.n - 1) / span / self.n, 1.0
+        if scale < 2.0**-100:
+            # a span above about 1e30: the scale nears float32's smallest normal (at a span of 2e38 it was
+            # 5e-39, flushed to 0 by the backend: every segment read the table's first column, opacity 0, and
+            # the image was black); an exact power of two taken out of it first keeps it normal
+            scale, pre = scale * 2.0**64, 2.0**-64
+        self._pre = dr.opaque(mi.Float, pre)
+        self._scale = dr.opaque(mi.Float, scale)
         self._off = dr.opaque(mi.Float, 0.5 / self.n)
 
     def lookup(self, s_f, s_b):
         """(colour per unit opacity, alpha) of a full-length segment."""
-        x = dr.fma(s_b - self._lo, self._scale, self._off)  # texture x = column = back value
-        y = dr.fma(s_f - self._lo, self._scale, self._off)
+        x = dr.fma((s_b - self._lo) * self._pre, self._scale, self._off)  # texture x = column = back value
+        y = dr.fma((s_f - self._lo) * self._pre, self._scale, self._off)
         r, g, b, alpha = self.texture.eval(mi.Point2f(x, y))
         inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
         return mi.Color3f(r * inv, g * inv, b * inv), alpha
