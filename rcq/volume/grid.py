@@ -86,6 +86,14 @@ class Grid:
     #: fewer cache misses); False: :class:`rcq.volume.lookup.DataLookup`, e.g. to differentiate
     packed: bool = True
     _rows: object = field(default=None, repr=False)  # row_lookup()'s, when lookup is packed
+    _value_range: tuple | None = field(default=None, repr=False)  # value_range()'s
+
+    def value_range(self) -> tuple[float, float]:
+        """The data's (min, max) as floats, computed once (the data of a grid are not changed in place:
+        new values make a new Grid, :func:`_rebound`)."""
+        if self._value_range is None:
+            self._value_range = (float(self.data.min()), float(self.data.max()))
+        return self._value_range
 
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -509,6 +517,7 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
         return None
     data = data[..., 0]
     _check_finite(data)
+    _check_float32_range(data, _scale(params))
     old.lookup = old._rows = None  # free the old storage before the new one is made
     # the medium's constant albedo and phase function read again, as the scale (params.update() of each)
     albedo, albedo_rgb = _albedo(params, old.albedo)
@@ -581,6 +590,38 @@ def _check_finite(data: np.ndarray) -> None:
         )
 
 
+#: the largest |sigma_t| and |sigma_t * scale| of a gridvolume taken: half float32's largest value. Above it
+#: Mitsuba's own lookup overflows to inf (its trilinear weights round up: at float32's largest value about a
+#: quarter of the lookups of a constant grid were inf; a product above float32's range is inf everywhere)
+F32_HALF_MAX = float(np.finfo(np.float32).max) / 2
+#: the smallest largest |sigma_t| of a gridvolume taken (2^-106 = 1.2e-32): Mitsuba's lookups flush every
+#: weight-times-value product below float32's smallest normal (1.2e-38) to 0, an error of up to 8 of those
+#: per lookup, so a grid whose values all lie near it loses whole values (a grid of 0, 1e-45, 1e-40 and
+#: 1e-38 read 0 where the voxels' trilinear value was 1e-38); from here on the loss stays below 1e-5 of
+#: the largest value
+F32_DATA_FLOOR = 2.0**-106
+
+
+def _check_float32_range(data: np.ndarray, scale: float) -> None:
+    """SceneError where the gridvolume's values, or its extinction ``scale * sigma_t``, lie beyond what
+    float32 lookups hold without overflowing (:data:`F32_HALF_MAX`): Mitsuba's medium returns inf there;
+    or where its largest magnitude lies below :data:`F32_DATA_FLOOR`, where Mitsuba's lookups lose it."""
+    largest = float(np.abs(data).max(initial=0.0))
+    if 0.0 < largest < F32_DATA_FLOOR:
+        raise SceneError(
+            f"the 'sigma_t' grid's largest magnitude is {largest:g}, below the {F32_DATA_FLOOR:.2g} (2^-106) "
+            f"that float32 lookups keep: Mitsuba's own gridvolume flushes products below float32's smallest "
+            f"normal (1.2e-38) to 0 and loses such values; multiply the data by a power of two and divide "
+            f"the medium's 'scale' by it (scale {scale:g})")
+    extinction = largest * abs(scale)
+    if largest > F32_HALF_MAX or extinction > F32_HALF_MAX:
+        raise SceneError(
+            f"the 'sigma_t' grid's largest magnitude {largest:g} times the medium's 'scale' {scale:g} is "
+            f"{extinction:g}, beyond the {F32_HALF_MAX:.4g} that float32 lookups hold (Mitsuba's own gridvolume "
+            f"and medium return inf there): rescale the data or the 'scale' (an extinction of 1e30 per world "
+            f"unit is opaque at any voxel size)")
+
+
 def _grid_of(shape, data_format: str) -> Grid:
     """The interior medium of ``shape`` as a grid, checked, stored for its lookup."""
     med = shape.interior_medium()
@@ -633,6 +674,7 @@ def _grid_of(shape, data_format: str) -> Grid:
     )
     del data  # the grid holds it; store() may replace it by a view of the padded copy
     if not homogeneous:
+        _check_float32_range(grid.data, grid.scale)
         grid.checked_alone = _check_against_mitsuba(grid, med)
         grid.signature = _volume_signature(params)
     grid.store(data_format, device=device)
