@@ -119,7 +119,10 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         grids = self._grids
         self._warn_origins_inside(scene, medium, o)
         if self._box:
-            tau = optical_depth_exact(grids[0], o, d)
+            # the ray's maxt (a sensor's far_clip) ends the medium, as raycast's and the other shapes' pieces
+            # here (it was integrated to the box's far face: 0.14 against raycast's 0.35 with far_clip cutting)
+            maxt = np.broadcast_to(np.array(ray.maxt, dtype=np.float64).ravel(), (o.shape[0],))
+            tau = optical_depth_exact(grids[0], o, d, maxt)
             if medium is None or medium.ptr != grids[0].medium.ptr:
                 # volpath's rays from a sensor outside every medium leave the cube without entering it
                 M = grids[0].to_local
