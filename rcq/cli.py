@@ -433,19 +433,18 @@ def cmd_render(args) -> int:
     if args.alpha:  # the PNG beside the EXR carries the opacity (refused, before the EXR is written, without it)
         io.write_image(png, _colour_and_opacity(sensor, io.xyz_to_rgb(img) if xyz else img), alpha=True)
     # the film's component_format, as Mitsuba's film.write() honours it: float16 written as half (it was
-    # float32 whatever the film said); uint32 (integers over [0, 1]) is not an image rcq writes
+    # float32 whatever the film said); uint32 as Mitsuba's integers over [0, 1] (it was float32, with a warning)
     half = io.film_component_format(sensor.film()) == "float16"
-    if io.film_component_format(sensor.film()) not in ("float16", "float32"):
-        _warn(f"the film's component_format {io.film_component_format(sensor.film())!r} is written as float32 "
-              "(rcq writes float EXRs: give the film component_format float16 or float32)")
+    uint32 = io.film_component_format(sensor.film()) == "uint32"
     # three channels are R, G, B only when the film names them so (a luminance_alpha film with the opacity
     # AOV gives Y, A, opacity: written by their names, not as R, G, B)
     if img.shape[2] in (1, 3, 4) and not xyz and (img.shape[2] != 3 or names == ["R", "G", "B"]):
-        io.write_exr(out, img, opacity_alpha=names[-1:] == ["opacity"], half=half)  # A: raycast's opacity AOV
+        io.write_exr(out, img, opacity_alpha=names[-1:] == ["opacity"], half=half,  # A: raycast's opacity AOV
+                     uint32=uint32)
     else:  # an aov integrator's image, or XYZ: the EXR Mitsuba writes, the film's channels by their names
         import numpy
 
-        io.write_exr(out, numpy.array(bitmap), names, half=half)
+        io.write_exr(out, numpy.array(bitmap), names, half=half, uint32=uint32)
     if not args.alpha:
         io.write_png(png, io.xyz_to_rgb(img) if xyz else img)
     print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")

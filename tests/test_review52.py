@@ -104,8 +104,8 @@ def test_render_writes_a_float16_films_exr_in_half(tmp_path, capsys, pixel_forma
     """A user's film says ``<string name="component_format" value="float16"/>`` (half the file, as Mitsuba's
     ``film.write()`` and ``mitsuba`` write it). ``rcq render s.xml -o x.exr`` wrote float32 channels
     whatever the film said (16x16 absorb.xml: RGB float32, mean 0.59101; an xyz film's X, Y, Z float32).
-    Now the EXR's channels are float16 (mean 0.59101, within half's rounding); a ``uint32`` film, which
-    rcq does not write, is written as float32 with a warning naming the component format."""
+    Now the EXR's channels are float16 (mean 0.59101, within half's rounding). (A ``uint32`` film, written
+    here as float32 with a warning, is written as Mitsuba writes it since review59: tests/test_review59.py.)"""
     import OpenEXR
 
     from rcq import cli
@@ -119,13 +119,6 @@ def test_render_writes_a_float16_films_exr_in_half(tmp_path, capsys, pixel_forma
     for ch in channels.values():
         assert ch.pixels.dtype == np.float16, ch.pixels.dtype
         assert 0.4 < float(ch.pixels.astype(np.float64).mean()) < 0.8
-    if pixel_format == "rgb":
-        path = _absorb_with(tmp_path, '<rfilter type="box"/>', '<rfilter type="box"/><string '
-                            'name="component_format" value="uint32"/>', name="u.xml")
-        capsys.readouterr()
-        assert cli.main(["render", path, "-o", str(tmp_path / "u.exr"), "-D", "res=16", "-q"]) == 0
-        assert "component_format 'uint32' is written as float32" in capsys.readouterr().err
-        assert OpenEXR.File(str(tmp_path / "u.exr")).channels()["RGB"].pixels.dtype == np.float32
 
 
 def test_a_near_plane_cutting_the_medium_off_the_films_centre_is_warned_of():

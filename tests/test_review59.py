@@ -49,3 +49,35 @@ def test_rcq_exact_ends_the_medium_at_far_clip_as_raycast(kind):
                    env=[1.0, 1.0, 1.0])
     centre = np.array(mi.render(mi.load_dict(d)))[7:9, 7:9, 0]
     assert np.allclose(centre, math.exp(-1.1), atol=2e-3), centre
+
+
+@pytest.mark.parametrize("pixel_format", ["rgb", "xyz"])
+def test_render_writes_a_uint32_films_exr_as_mitsuba_does(tmp_path, capsys, pixel_format):
+    """A user's film says ``<string name="component_format" value="uint32"/>``; ``mitsuba s.xml`` (the
+    film's ``write()``) writes an EXR of UINT channels, the linear values in [0, 1] scaled to the integers'
+    range (Bitmap.convert: 1 and beyond saturate at 4294967040, 0.5 -> 2147483648). ``rcq render s.xml -o
+    u.exr`` wrote float32 channels with a warning (16x16 absorb.xml: RGB float32, mean 0.59101). Now the
+    EXR's channels are uint32, equal, bit for bit, to Mitsuba's ``film.write()`` of the same render (RGB mean
+    0.5910 * 2^32; an xyz film's X, Y, Z alike), and nothing is warned."""
+    import OpenEXR
+
+    from rcq import cli
+    from tests.test_review52 import _absorb_with
+
+    film = f'<string name="component_format" value="uint32"/><string name="pixel_format" value="{pixel_format}"/>'
+    path = _absorb_with(tmp_path, '<rfilter type="box"/>', '<rfilter type="box"/>' + film)
+    out = tmp_path / "u.exr"
+    capsys.readouterr()
+    assert cli.main(["render", path, "-o", str(out), "-D", "res=16", "-q"]) == 0
+    assert "component_format" not in capsys.readouterr().err
+    ours = OpenEXR.File(str(out)).channels()
+
+    scene = mi.load_file(path, res="16")
+    mi.render(scene)
+    scene.sensors()[0].film().write(str(tmp_path / "m.exr"))
+    theirs = OpenEXR.File(str(tmp_path / "m.exr")).channels()
+    assert set(ours) == set(theirs), (set(ours), set(theirs))
+    for name, ch in ours.items():
+        assert ch.pixels.dtype == np.uint32, (name, ch.pixels.dtype)
+        assert 0.3 < float(ch.pixels.astype(np.float64).mean()) / 2**32 < 0.9
+        assert np.array_equal(ch.pixels, theirs[name].pixels), name  # bit for bit

@@ -320,18 +320,28 @@ def _as_image(img) -> np.ndarray:
 OPACITY_ATTRIBUTE = "rcqAlphaIsOpacity"
 
 
-def write_exr(path: str, img, names=None, *, opacity_alpha: bool = False, half: bool = False) -> None:
+def write_exr(path: str, img, names=None, *, opacity_alpha: bool = False, half: bool = False,
+              uint32: bool = False) -> None:
     """Write a float32 EXR, atomically: channels Y, Y A (Mitsuba's ``luminance_alpha``), RGB or RGBA; or
     by ``names``, one per channel (an ``aov`` integrator's image, an XYZ film's X, Y, Z; other counts
     default to R, G, B, C3, C4, ...). ``opacity_alpha``: the A channel is raycast's opacity AOV (marked
     by the header attribute :data:`OPACITY_ATTRIBUTE`). ``half``: float16 channels (a film's
-    ``component_format="float16"``, as Mitsuba writes it: values beyond 65504 become Inf, as there)."""
+    ``component_format="float16"``, as Mitsuba writes it: values beyond 65504 become Inf, as there).
+    ``uint32``: unsigned integer channels (a film's ``component_format="uint32"``), converted by Mitsuba's
+    own ``Bitmap.convert`` as its ``film.write()`` does: [0, 1] scaled to the integers' range, linear (no
+    sRGB curve), values beyond 1 saturated and below 0 (and NaN) made 0, as there."""
     import OpenEXR
 
     arr = _as_image(img)
     if half:
         with np.errstate(over="ignore"):
             arr = arr.astype(np.float16)
+    elif uint32:
+        import mitsuba as mi
+
+        arr = np.array(mi.Bitmap(np.ascontiguousarray(arr, dtype=np.float32)).convert(
+            component_format=mi.Struct.Type.UInt32, srgb_gamma=False))
+        arr = arr[..., None] if arr.ndim == 2 else arr
     c = arr.shape[2]
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     if opacity_alpha:
