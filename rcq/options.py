@@ -114,7 +114,7 @@ OPTIONS: tuple[Option, ...] = (
            "(> 0)", affects=_TF, traverse=True),
     Option("shading", "string", "none",
            "`none` (no gradient or lighting work in the kernel) or `phong`: two-sided Blinn-Phong with normals "
-           "from central differences of the data, lit by the scene's `directional` and `point` emitters",
+           "from central differences of the data, lit by the scene's `directional`, `point` and `spot` emitters",
            choices=SHADINGS, affects=frozenset({"classified", "skip"})),
     Option("ambient", "float", 0.2, "Blinn-Phong ambient coefficient", lo=0.0, hi=10.0,
            affects=frozenset({"classified", "skip"}), traverse=True),

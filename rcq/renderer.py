@@ -714,7 +714,7 @@ class VolumeRenderer:
             lights = scene_lights(scene)
             if not lights:
                 raise SceneError(
-                    f"shading={self.options.shading!r} needs a 'directional' or 'point' "
+                    f"shading={self.options.shading!r} needs a 'directional', 'point' or 'spot' "
                     "emitter in the scene (the environment does not light the shading model)"
                 )
             # the view that order="pre" shades its voxels for: the rendered sensor's (the plugin's render()

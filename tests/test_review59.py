@@ -81,3 +81,62 @@ def test_render_writes_a_uint32_films_exr_as_mitsuba_does(tmp_path, capsys, pixe
         assert ch.pixels.dtype == np.uint32, (name, ch.pixels.dtype)
         assert 0.3 < float(ch.pixels.astype(np.float64).mean()) / 2**32 < 0.9
         assert np.array_equal(ch.pixels, theirs[name].pixels), name  # bit for bit
+
+
+def _spot_shaded_scene(light: dict, order: str = "post") -> dict:
+    rng = np.random.default_rng(7)
+    data = rng.uniform(0, 1, (10, 10, 10)).astype(np.float32)
+    integ = {"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 0.9, "tf_alpha": 0.3, "shading": "phong",
+             "order": order, "termination": 0.0}
+    d = grid_scene(data, integrator=integ, res=(24, 24))
+    d["light"] = light
+    return d
+
+
+SPOT = {"type": "spot", "cutoff_angle": 10.0, "intensity": {"type": "rgb", "value": [9.0, 8.0, 7.0]},
+        "to_world": T().look_at([0.6, 0.4, 3.0], [0.0, 0.0, 0.0], [0, 1, 0])}
+
+
+@pytest.mark.parametrize("order", ["post", "pre"])
+def test_phong_shading_takes_a_spot_light(order):
+    """The user shades a volume (``shading="phong"``, a window TF, random 10^3 grid, 24x24 orthographic)
+    lit by ``<emitter type="spot" cutoff_angle="10">`` 3.1 from the box's centre, aimed at it (the cone
+    covers part of the box). Before: refused, 'shading knows 'directional' and 'point' emitters, not
+    SpotLight', though single scattering took spots since review52 (Light.at: a point light times Mitsuba's
+    falloff, src/emitters/spot.cpp). Now it renders: the march on 2000 random rays agrees with its float64
+    twin (march_ref, Light.at_ref) within 1e-4 at the 99th percentile (measured max 2.1e-6 post, 1.2e-6 pre);
+    against a point light of the same intensity at the spot's place the image is no brighter anywhere and
+    darker outside the cone (image mean 0.3975 against 0.5736 post, 0.2659 against 0.3845 pre)."""
+    from rcq.march.lights import scene_lights
+    from rcq.march.march import march
+    from rcq.march.march_ref import march_ref
+    from rcq.renderer import make_plan
+    from rcq.volume.grid import find_grid
+
+    scene = mi.load_dict(_spot_shaded_scene(SPOT, order))
+    spot_img = np.array(mi.render(scene, seed=1))
+    lights = scene_lights(scene)
+    assert [li.kind for li in lights] == ["spot"]
+    assert np.isfinite(spot_img).all()
+
+    point = {"type": "point", "position": [0.6, 0.4, 3.0], "intensity": SPOT["intensity"]}
+    point_img = np.array(mi.render(mi.load_dict(_spot_shaded_scene(point, order)), seed=1))
+    assert np.all(spot_img[..., :3] <= point_img[..., :3] + 1e-5)
+    assert spot_img[..., :3].mean() < 0.95 * point_img[..., :3].mean(), (spot_img.mean(), point_img.mean())
+
+    # the march against its float64 twin on random rays, the spot's Light as the scene gives it
+    grid = find_grid(scene)
+    opts = scene.integrator().renderer.options
+    view = (0.0, 0.0, 1.0)
+    rng = np.random.default_rng(3)
+    o = rng.normal(size=(2000, 3))
+    o = 3.0 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = rng.uniform(-0.8, 0.8, (2000, 3)) - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    C, _, _ = march(make_plan(grid, opts, lights, view), mi.Point3f(*o.T.astype(np.float32)),
+                    mi.Vector3f(*d.T.astype(np.float32)), mi.Float(np.inf), True)
+    C = np.array(C, dtype=np.float64).T
+    C_ref, _ = march_ref(grid, opts, o, d, lights=lights, view=view)
+    err = np.abs(C - C_ref).max(axis=1)
+    assert np.quantile(err, 0.99) < 1e-4, np.quantile(err, 0.99)
+    assert np.ptp(C_ref[:, 0]) > 0.05  # lit and unlit rays both there

@@ -1,4 +1,4 @@
-"""The scene's delta lights (``directional``, ``point``; ``spot`` for single scattering) for shading and scattering."""
+"""The scene's delta lights (``directional``, ``point``, ``spot``) for shading and scattering."""
 
 from __future__ import annotations
 
@@ -22,8 +22,8 @@ def scene_lights(scene, purpose: str = "shading") -> list[Light]:
     """Lights for Blinn-Phong shading (or, ``purpose="scattering"``, physical mode's single scattering);
     environment emitters are not lights here.
 
-    Raises SceneError for other emitters (``spot``, ``area``, ...), which neither knows; the message says
-    what to change for ``purpose``.
+    Raises SceneError for other emitters (``area``, ...), which neither knows; the message says what to
+    change for ``purpose``.
     """
     env = scene.environment()
     lights = []
@@ -40,8 +40,8 @@ def scene_lights(scene, purpose: str = "shading") -> list[Light]:
         elif name == "PointLight":
             pos = np.array(params["position"], dtype=np.float64).ravel()
             lights.append(Light("point", tuple(float(v) for v in pos[:3]), _rgb(params["intensity.value"])))
-        elif name == "SpotLight" and purpose == "scattering":
-            lights.append(_spot(emitter, params))
+        elif name == "SpotLight":  # shading takes it as single scattering does: Light.at gives its falloff
+            lights.append(_spot(emitter, params, purpose))
         elif name in ("ConstantBackgroundEmitter", "EnvironmentMapEmitter"):
             continue
         else:
@@ -51,7 +51,7 @@ def scene_lights(scene, purpose: str = "shading") -> list[Light]:
                     f"and the environment, not {name}; remove it or give the medium albedo 0 (absorption only)"
                 )
             raise SceneError(
-                f"shading knows 'directional' and 'point' emitters, not {name}; "
+                f"shading knows 'directional', 'point' and 'spot' emitters, not {name}; "
                 "remove it or use shading='none'"
             )
     return lights
@@ -78,15 +78,17 @@ def view_direction(scene, sensor=0) -> tuple:
     return tuple(float(-c) for c in forward)
 
 
-def _spot(emitter, params) -> Light:
+def _spot(emitter, params, purpose: str = "scattering") -> Light:
     """A ``spot`` emitter as a :class:`Light` (its falloff as Mitsuba 3.9.1's ``src/emitters/spot.cpp``
-    computes it); one with a projected ``texture`` is refused."""
+    computes it); one with a projected ``texture`` is refused (the message says what to change for
+    ``purpose``)."""
     textured = [k for k in params.keys() if k.startswith("texture.") and k != "texture.value"]
     if textured or "intensity.value" not in params:
-        raise SceneError(f"single scattering takes a spot light of one intensity and no projected texture; "
+        what, fix = (("shading", "use shading='none'") if purpose == "shading" else
+                     ("single scattering", "give the medium albedo 0 (absorption only)"))
+        raise SceneError(f"{what} takes a spot light of one intensity and no projected texture; "
                          f"{emitter.id() or 'the spot light'!r} has "
-                         f"{'a texture' if textured else 'a spectral intensity'}: remove it or give the medium "
-                         "albedo 0 (absorption only)")
+                         f"{'a texture' if textured else 'a spectral intensity'}: remove it or {fix}")
     m = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
     inv = np.linalg.inv(m[:3, :3])
     cut, beam = (float(np.radians(float(np.ravel(params[k])[0]))) for k in ("cutoff_angle", "beam_width"))

@@ -11,7 +11,8 @@ data gradient g (:mod:`rcq.volume.gradient`): with the unit normal
 
 for lights i with unit direction :math:`L_i` towards the light and
 irradiance :math:`E_i` (a ``directional`` emitter's irradiance, a ``point``
-emitter's intensity over the squared distance). Where the gradient is zero
+emitter's intensity over the squared distance, a ``spot``'s times its falloff
+with the angle to its axis, Mitsuba's ``src/emitters/spot.cpp``). Where the gradient is zero
 there is no normal: only the ambient term remains. A light straight behind
 the sample (:math:`L_i = -V`: a backlight shining into the camera) has no
 half vector: it adds no highlight (and no diffuse term, since n faces V).

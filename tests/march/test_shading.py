@@ -99,10 +99,12 @@ def test_shading_errors():
         mi.load_dict({"type": "raycast", "shading": "phong"})
     d = grid_scene(np.ones((4, 4, 4)), integrator={"type": "raycast", "tf": "window", "tf_lo": 0.0,
                                                    "tf_hi": 2.0, "shading": "phong"})
-    with pytest.raises(SceneError, match="needs a 'directional' or 'point' emitter"):
+    with pytest.raises(SceneError, match="needs a 'directional', 'point' or 'spot' emitter"):
         render(mi.load_dict(d))
-    d["spot"] = {"type": "spot", "to_world": mi.ScalarTransform4f().look_at([0, 0, 3], [0, 0, 0], [0, 1, 0])}
-    with pytest.raises(SceneError, match="not SpotLight"):
+    # a spot light shades (review59; it was refused, 'not SpotLight'): its projected texture alone is refused
+    d["spot"] = {"type": "spot", "to_world": mi.ScalarTransform4f().look_at([0, 0, 3], [0, 0, 0], [0, 1, 0]),
+                 "texture": {"type": "bitmap", "data": mi.TensorXf(np.ones((2, 2, 3), np.float32))}}
+    with pytest.raises(SceneError, match="shading takes a spot light of one intensity and no projected texture"):
         render(mi.load_dict(d))
     with pytest.raises(OptionError, match="radius"):
         from rcq.optics.transfer import LevoyTF
