@@ -186,3 +186,27 @@ def test_cli_main_called_from_python_leaves_the_progress_settings_as_they_were(t
         assert cli.main(["render", "demo", "-D", "res=4", "-o", str(tmp_path / "d.png")]) == 0
         assert (progress._enabled, progress._lines) == before
     progress.configure(False, False)
+
+
+def test_the_march_twin_of_an_opaque_tf_warns_of_nothing_and_stays_finite():
+    """`march_ref` with a TF of opacity 1 (review56's found item): the rays' zero-length segments (finished
+    rays, a ray that misses) made -log1p(-1) * 0 = inf * 0 = NaN, masked afterwards but warned of by NumPy
+    ('invalid value encountered in multiply'); the kernel takes TAU_MAX * 0 = 0 there. Now no warning, and
+    every ray ends with T = 0 and C = 1 (an opaque white first sample)."""
+    import warnings
+
+    from rcq.march.march_ref import march_ref
+    from rcq.options import RaycastOptions
+    from rcq.volume.grid import Grid
+
+    data = np.ones((4, 4, 4), np.float32)
+    grid = Grid(data=data, to_local=np.eye(4))
+    opts = RaycastOptions(tf="linear", tf_points="0 1 1 1 1; 2 1 1 1 1", termination=0.0)
+    # rays of different lengths through the box (1 and 0.9 sqrt 2): the shorter one has finished segments
+    o = np.array([[0.5, 0.5, -1.0], [-0.9, 0.5, -1.0], [0.25, 0.75, -1.0]])
+    d = np.array([[0.0, 0.0, 1.0], [2 ** -0.5, 0.0, 2 ** -0.5], [0.0, 0.0, 1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        C, T = march_ref(grid, opts, o, d)
+    assert np.all(np.isfinite(C)) and np.all(np.isfinite(T))
+    assert T.tolist() == [0.0, 0.0, 0.0] and np.all(C == 1.0)

@@ -66,8 +66,10 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
                 rgb, alpha = _post_ref(grid, opts, p, o + d * (0.5 * (s + e))[:, None], -d, lights)
             else:
                 rgb, alpha = goss_or_trilinear_ref(rgba, p, opts.interpolation, grid.wrap, grid.filter)
-            with np.errstate(divide="ignore"):
-                tau = -np.log1p(-alpha) * (weigh / opts.opacity_unit(voxel_length))
+            # a zero length has no opacity, as the kernel's TAU_MAX * 0 (here inf * 0 was NaN, masked below but
+            # warned of: 'invalid value encountered in multiply', review56)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tau = np.where(weigh > 0.0, -np.log1p(-alpha) * (weigh / opts.opacity_unit(voxel_length)), 0.0)
             tau = np.where(live, tau, 0.0)
             C += (T * -np.expm1(-tau))[:, None] * rgb
         tau = np.where(live, tau, 0.0)  # rays that are done (or missed) add nothing
