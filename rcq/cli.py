@@ -352,6 +352,19 @@ def _render_scan(args) -> int:
     return 0
 
 
+def _asks_half(path: str) -> bool:
+    """Whether the scene's XML file gives a film ``component_format`` ``float16`` itself (a literal value; a
+    ``$name`` or an included file's is not seen, and the EXR is then float32)."""
+    import re
+
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            text = fh.read()
+    except OSError:
+        return False
+    return re.search(r"""name\s*=\s*["']component_format["']\s+value\s*=\s*["']float16["']""", text) is not None
+
+
 def cmd_render(args) -> int:
     from rcq.errors import OptionError
     from rcq.io import images as io
@@ -432,9 +445,11 @@ def cmd_render(args) -> int:
     png = os.path.splitext(out)[0] + ".png"
     if args.alpha:  # the PNG beside the EXR carries the opacity (refused, before the EXR is written, without it)
         io.write_image(png, _colour_and_opacity(sensor, io.xyz_to_rgb(img) if xyz else img), alpha=True)
-    # the film's component_format, as Mitsuba's film.write() honours it: float16 written as half (it was
-    # float32 whatever the film said); uint32 as Mitsuba's integers over [0, 1] (it was float32, with a warning)
-    half = io.film_component_format(sensor.film()) == "float16"
+    # the film's component_format, as Mitsuba's film.write() honours it: float16 written as half where the
+    # scene's file says so (hdrfilm's default is float16 too, but rcq's EXRs are measurements: a film that
+    # does not say is written in float32, as before review52, whose half EXRs rounded 0.8 to 0.7998 in every
+    # default film); uint32 as Mitsuba's integers over [0, 1] (it was float32, with a warning)
+    half = io.film_component_format(sensor.film()) == "float16" and _asks_half(path)
     uint32 = io.film_component_format(sensor.film()) == "uint32"
     # three channels are R, G, B only when the film names them so (a luminance_alpha film with the opacity
     # AOV gives Y, A, opacity: written by their names, not as R, G, B)

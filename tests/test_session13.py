@@ -210,3 +210,23 @@ def test_the_march_twin_of_an_opaque_tf_warns_of_nothing_and_stays_finite():
         C, T = march_ref(grid, opts, o, d)
     assert np.all(np.isfinite(C)) and np.all(np.isfinite(T))
     assert T.tolist() == [0.0, 0.0, 0.0] and np.all(C == 1.0)
+
+
+def test_a_film_that_does_not_name_its_component_format_is_written_in_float32(tmp_path, capsys):
+    """Review52 wrote a half EXR for every film whose component_format is float16, and hdrfilm's default is
+    float16: `rcq render absorb.xml -o img.exr` wrote 0.7998046875 where the render is 0.800000011920929
+    (four tests of the suite failed). rcq's EXRs are measurements: a film that does not say is float32 again,
+    bit for bit the render; one whose file says float16 is still half (test_review52)."""
+    import OpenEXR
+
+    from rcq import cli, io
+    from rcq.io.scene import load_scene, render
+    from tests.conftest import scene_path
+
+    out = tmp_path / "img.exr"
+    assert cli.main(["render", scene_path("absorb.xml"), "-o", str(out), "-D", "res=8", "--spp", "2"]) == 0
+    with OpenEXR.File(str(out)) as f:
+        pixels = next(iter(f.channels().values())).pixels
+    assert pixels.dtype == np.float32
+    want = render(load_scene(scene_path("absorb.xml"), res=8), spp=2, seed=0)
+    np.testing.assert_array_equal(io.read_exr(str(out)), want)
