@@ -410,6 +410,12 @@ def cmd_render(args) -> int:
         raise OptionError(f"-s/--sensor {index}: the scene has {n} sensor{'s' if n != 1 else ''}"
                           + (f" (0 to {n - 1})" if n > 1 else " (index 0)" if n else ""))
     sensor = scene.sensors()[index]
+    if args.alpha and ext in (".jpg", ".jpeg"):  # refused before rendering, not after it (review58)
+        raise OptionError(f"--alpha: an alpha channel needs a .png or .exr -o (JPEG has none; got {out!r})")
+    if args.alpha and "opacity" not in scene.integrator().aov_names():  # what _colour_and_opacity looks for
+        raise OptionError("--alpha: an alpha channel needs the opacity AOV (a fourth channel) in the image: set "
+                          "raycast's opacity_aov=true (--raycast opacity_aov=true); a film's own alpha "
+                          "(pixel_format rgba) is 1 wherever a ray was traced, not the volume's opacity")
     from rcq.scan.check import scene_warnings
 
     for line in scene_warnings(scene):
@@ -727,8 +733,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
                    help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8 (see README)")
     r.add_argument("--alpha", action="store_true",
-                   help="PNG with an alpha channel from the volume's opacity (an XML scene's .exr -o: the PNG "
-                        "beside it)")
+                   help="PNG with an alpha channel from the volume's opacity (an XML scene: with --raycast "
+                        "opacity_aov=true; its .exr -o: the PNG beside it)")
     _add_scan_flags(r)
     r.add_argument("--orbit", type=_positive, default=0, metavar="N",
                    help="scan only: render N views around the volume into the -o movie (.mp4 or .gif)")
