@@ -97,7 +97,8 @@ OPTIONS: tuple[Option, ...] = (
            "float32), colour and opacity per voxel length (or per `opacity_unit_distance`) in [0, 1]; in "
            "`mi.load_dict`, whose parser refuses a list or a NumPy array, the string "
            "`\"; \".join(\" \".join(map(str, row)) for row in points)` or a (K, 5) "
-           "`mi.TensorXf(np.array(points, dtype=np.float32))`",
+           "`mi.TensorXf(np.array(points, dtype=np.float32))` (for which Mitsuba 3.9.1's parser prints three "
+           "harmless `nanobind: implicit conversion from type 'TensorXf' ... failed!` lines)",
            affects=_TF),
     Option("tf_lo", "float", None, "lower end of a `window` TF's window (at most `tf_hi`)", affects=_TF,
            traverse=True),
