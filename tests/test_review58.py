@@ -72,3 +72,28 @@ def test_tf_points_as_a_tensor_in_load_dict_works_and_the_readme_says_what_it_pr
 
     assert "harmless `nanobind: implicit conversion from type 'TensorXf' ... failed!` lines" in \
         open(README, encoding="utf-8").read()
+
+
+def test_the_readme_quotes_the_tf_units_warning_as_rcq_prints_it(tmp_path, capsys, monkeypatch):
+    """README, "A warning that saves the hour", quotes the line ``rcq render anatomical.nii --preset
+    mni_tf.json`` prints (nibabel's test scan, the MNI example's TF for [0, 1]). The quote stopped at
+    "(opacity 0.9))" where rcq goes on with the remedy, "; to stretch the preset over the scan's range, as
+    ParaView's Rescale to data range does: --preset 'mni_tf.json@data'": a user reading the README did not
+    learn the suffix the warning offers. Now the quote is the whole line, and this test renders it and
+    compares the two, word for word."""
+    import os
+    import re
+
+    import nibabel
+
+    from tests.test_review12 import README
+
+    anatomical = os.path.join(os.path.dirname(nibabel.__file__), "tests", "data", "anatomical.nii")
+    (tmp_path / "mni_tf.json").write_text('{"type": "linear", "points": [[0, 0, 0, 0, 0], [0.7, 1, 0.9, 0.8, 0.3], '
+                                          '[1, 1, 1, 1, 0.9]]}', encoding="utf-8")
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["render", anatomical, "-o", "w.png", "--res", "16", "--preset", "mni_tf.json", "-q"]) == 0
+    said = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("rcq: warning: preset mni_tf.json")]
+    quoted = re.search(r"`(rcq: warning: preset mni_tf\.json:[^`]*)`", open(README, encoding="utf-8").read())
+    assert quoted and len(said) == 1
+    assert " ".join(quoted.group(1).split()) == " ".join(said[0].split()), (quoted.group(1), said[0])
