@@ -1,7 +1,8 @@
 <!-- Single scattering: the absorb blobs with albedo $albedo and a Henyey-Greenstein phase
-     function (g = $g), lit by one directional light, no environment. raycast (physical mode)
-     adds the light scattered once; volpath with max_depth=2 counts exactly one scattering
-     event (-D integrator=volpath -D max_depth=2), max_depth=-1 all of them. -->
+     function (g = $g), lit by one directional light, no environment. The integrator is volpath
+     (the reference): max_depth=2 counts exactly one scattering event, -D max_depth=-1 all of them.
+     raycast (physical mode) adds the light scattered once: rcq compare scatter renders it against
+     this volpath (-D integrator=raycast is refused: raycast has no max_depth). -->
 <scene version="3.0.0">
     <default name="spp" value="4"/>
     <default name="res" value="64"/>

@@ -97,3 +97,29 @@ def test_the_readme_quotes_the_tf_units_warning_as_rcq_prints_it(tmp_path, capsy
     quoted = re.search(r"`(rcq: warning: preset mni_tf\.json:[^`]*)`", open(README, encoding="utf-8").read())
     assert quoted and len(said) == 1
     assert " ".join(quoted.group(1).split()) == " ".join(said[0].split()), (quoted.group(1), said[0])
+
+
+def test_rcq_render_scatter_renders_volpath_as_the_readme_now_says(tmp_path, capsys):
+    """README, "Scenes": "`scatter` (... single scattering, against `volpath -D max_depth=2`)", and the XML's
+    comment "(-D integrator=volpath -D max_depth=2)": a user read the scene as raycast's, to be switched to
+    volpath. ``rcq render scatter -o x.exr`` rendered volpath (the XML's default integrator, at max_depth 2),
+    and ``-D integrator=raycast`` was refused (raycast has no max_depth). The scene is kept (the tests of
+    single scattering load it as volpath's reference); the README and the comment now say so: volpath is
+    its integrator, ``rcq compare scatter`` renders raycast against it, and the switch is refused."""
+    import rcq.scenes
+    from rcq.io.scene import load_scene
+    from tests.test_review12 import README
+
+    path = rcq.scenes.path("scatter.xml")
+    scene = load_scene(path, res=8)
+    import mitsuba as mi
+
+    assert str(scene.integrator()) == str(mi.load_dict({"type": "volpath", "max_depth": 2}))  # volpath's own
+    assert cli.main(["render", "scatter", "-D", "res=8", "-D", "integrator=raycast", "-q",
+                     "-o", str(tmp_path / "x.exr")]) == 2
+    assert "unknown option(s) 'max_depth'" in capsys.readouterr().err
+    readme = " ".join(open(README, encoding="utf-8").read().split())
+    assert "`rcq render scatter` renders volpath's image" in readme and \
+        "`-D integrator=raycast` is refused, raycast has no `max_depth`" in readme
+    comment = " ".join(open(path, encoding="utf-8").read().split("-->")[0].split())
+    assert "The integrator is volpath" in comment and "-D integrator=raycast is refused" in comment
