@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     result["table"] = {"resolution": n, "range": [lo, hi], "every_s": times["every"], "skip_s": times["skip"],
                        "median_every_s": statistics.median(times["every"]),
                        "median_skip_s": statistics.median(times["skip"]),
-                       "speedup": statistics.median(e / s for e, s in zip(times["every"], times["skip"])),
+                       "speedup": statistics.median(e / s for e, s in zip(times["every"], times["skip"], strict=True)),
                        "equal_bits": equal}
     print(f"pre-integration table {n}^2 (iso window): every sub-segment {result['table']['median_every_s']:.3f} s, "
           f"skipping {result['table']['median_skip_s']:.3f} s (x{result['table']['speedup']:.1f}), "
