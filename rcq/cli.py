@@ -339,8 +339,11 @@ def _render_scan(args) -> int:
     if args.orbit:
         res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps or 24, workers=args.workers,
                               scheduler=args.scheduler, raycast=raycast, progress=_say(args), keep_frames=False)
-        rest = res["seconds"][1:]
-        later = f", later frames {sum(rest) / len(rest):.3f} s each (kernel reused)" if rest else ""
+        # the median: with --workers each worker's first frame compiles too, and the mean of the later frames took
+        # them in (0.312 s shown against 0.03 to 0.04 s a frame in the progress lines, review58)
+        rest = sorted(res["seconds"][1:])
+        median = (rest[(len(rest) - 1) // 2] + rest[len(rest) // 2]) / 2 if rest else 0.0
+        later = f", later frames {median:.3f} s each (median; kernel reused)" if rest else ""
         later += f"; {res['kept']} frames kept from an earlier run" if res.get("kept") else ""
         print(f"rendered {args.orbit} views of {args.scene} in {time.perf_counter() - t0:.1f} s (first frame "
               f"{res['seconds'][0]:.3f} s{later}) -> {args.output}")

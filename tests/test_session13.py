@@ -230,3 +230,25 @@ def test_a_film_that_does_not_name_its_component_format_is_written_in_float32(tm
     assert pixels.dtype == np.float32
     want = render(load_scene(scene_path("absorb.xml"), res=8), spp=2, seed=0)
     np.testing.assert_array_equal(io.read_exr(str(out)), want)
+
+
+def test_an_orbit_on_workers_reports_the_median_later_frame_not_the_compiling_ones(tmp_path, monkeypatch, capsys):
+    """`rcq render scan.nii --orbit N --workers W` said "later frames X s each (kernel reused)" with X the mean of
+    frames 2 to N, which took in each other worker's first, compiling frame: 0.312 s shown against 0.03 to 0.04
+    s a frame in the progress lines (review58). Now the median: here frames of 1.0 s (the first), two more
+    workers' first frames of 0.9 s, and nine of 0.03 to 0.05 s give 0.040, where the mean gave 0.195."""
+    import importlib.util
+    import os
+
+    from rcq import cli
+    from rcq import scan as rs
+
+    anatomical = os.path.join(os.path.dirname(importlib.util.find_spec("nibabel").origin), "tests", "data",
+                              "anatomical.nii")
+    frames = [1.0, 0.9, 0.03, 0.04, 0.9, 0.05, 0.04, 0.03, 0.05, 0.04, 0.04, 0.03]
+    monkeypatch.setattr(rs, "render_orbit", lambda *a, **k: {"seconds": frames})
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["render", anatomical, "--orbit", "12", "--res", "8", "-q", "-o", str(tmp_path / "t.mp4")]) == 0
+    line = capsys.readouterr().out
+    assert "first frame 1.000 s, later frames 0.040 s each (median; kernel reused)" in line, line
+    assert abs(sum(frames[1:]) / 11 - 0.195) < 1e-3  # what the line said before
