@@ -90,7 +90,7 @@ def diff_thumbnail(d) -> np.ndarray:
     k = _block(m.shape)
     if k == 1:
         return m
-    rgb = _plt().get_cmap("magma")(np.clip(m / 8.0, 0.0, 1.0), bytes=True)[..., :3]
+    rgb = _magma8(m)
     del m
     h, w = -(-rgb.shape[0] // k), -(-rgb.shape[1] // k)
     rgb = np.pad(rgb, ((0, h * k - rgb.shape[0]), (0, w * k - rgb.shape[1]), (0, 0)), mode="edge")
@@ -157,7 +157,7 @@ def _magma8(d) -> np.ndarray:
     d = np.asarray(d)
     if d.ndim == 3:
         return d[..., :3].astype(np.uint8)
-    return _plt().get_cmap("magma")(np.clip(d.astype(np.float64) / 8.0, 0.0, 1.0), bytes=True)[..., :3]
+    return _plt().get_cmap("magma")(np.clip(d / 8.0, 0.0, 1.0), bytes=True)[..., :3]
 
 
 def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) -> None:
@@ -168,9 +168,10 @@ def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) ->
     ``diffs[values]``: the difference to the previous value as a :func:`diff_thumbnail` (None where the
     sizes differ); without ``diffs``, computed from ``images`` (then linear).
 
-    The pictures are put together into one image (each fitted to a cell, drawn pixel for pixel with
-    ``figimage``), with the titles as text over it: a sheet of 16 x 8 cells drew 256 matplotlib axes and 120
-    colour bars and took about 30 s on a 2-core machine; one image and one colour bar take about a second.
+    The pictures are put together into one image (each fitted to a cell, drawn pixel for pixel by
+    :func:`_pixels`), with the titles as text over it: a sheet of 16 x 8 cells drew 256 matplotlib axes and
+    120 colour bars, 17 s on an idle 2-core machine; one picture and one colour bar, 3.6 s
+    (``benchmarks/setup_costs.py``).
     """
     from rcq.io import images as io
 
