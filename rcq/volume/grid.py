@@ -606,7 +606,8 @@ def _check_float32_range(data: np.ndarray, scale: float) -> None:
     """SceneError where the gridvolume's values, or its extinction ``scale * sigma_t``, lie beyond what
     float32 lookups hold without overflowing (:data:`F32_HALF_MAX`): Mitsuba's medium returns inf there;
     or where its largest magnitude lies below :data:`F32_DATA_FLOOR`, where Mitsuba's lookups lose it."""
-    largest = float(np.abs(data).max(initial=0.0))
+    # the largest magnitude from the largest and the smallest value: np.abs would copy the grid (512 MiB at 512^3)
+    largest = max(float(data.max()), -float(data.min()), 0.0) if data.size else 0.0
     if 0.0 < largest < F32_DATA_FLOOR:
         raise SceneError(
             f"the 'sigma_t' grid's largest magnitude is {largest:g}, below the {F32_DATA_FLOOR:.2g} (2^-106) "
