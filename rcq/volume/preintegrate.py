@@ -163,14 +163,18 @@ class PreintegrationTable:
             # 5e-39, flushed to 0 by the backend: every segment read the table's first column, opacity 0, and
             # the image was black); an exact power of two taken out of it first keeps it normal
             scale, pre = scale * 2.0**64, 2.0**-64
-        self._pre = dr.opaque(mi.Float, pre)
+        # traced only where needed: every other table's lookup keeps its one fma per coordinate
+        self._pre = None if pre == 1.0 else dr.opaque(mi.Float, pre)
         self._scale = dr.opaque(mi.Float, scale)
         self._off = dr.opaque(mi.Float, 0.5 / self.n)
 
     def lookup(self, s_f, s_b):
         """(colour per unit opacity, alpha) of a full-length segment."""
-        x = dr.fma((s_b - self._lo) * self._pre, self._scale, self._off)  # texture x = column = back value
-        y = dr.fma((s_f - self._lo) * self._pre, self._scale, self._off)
+        db, df = s_b - self._lo, s_f - self._lo
+        if self._pre is not None:
+            db, df = db * self._pre, df * self._pre
+        x = dr.fma(db, self._scale, self._off)  # texture x = column = back value
+        y = dr.fma(df, self._scale, self._off)
         r, g, b, alpha = self.texture.eval(mi.Point2f(x, y))
         inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
         return mi.Color3f(r * inv, g * inv, b * inv), alpha
