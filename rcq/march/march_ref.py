@@ -4,7 +4,11 @@ Written as plainly as possible: the same segments (:mod:`rcq.march.segments`,
 in float64), the same lookup conventions (:func:`~rcq.volume.grid.lookup_ref`: the
 gridvolume's filter and wrap mode),
 the same classification (``tf.eval_ref``), compositing with exact
-``log1p``/``expm1`` and a running float64 transmittance.
+``log1p``/``expm1`` and a running float64 transmittance. ``order='preintegrated'``
+has a pre-integration of its own (:func:`preintegral_ref`, closed-form
+optical depths, derived there), looked up in a float64 table on the kernel's
+grid of values (:func:`preintegrated_lookup_ref`); it shares no code with
+:mod:`rcq.volume.preintegrate`'s table builder.
 """
 
 from __future__ import annotations
@@ -50,16 +54,26 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
     tau_acc = np.zeros(N)
     tau_stop = -np.log(opts.termination) if opts.termination > 0 else np.inf
     live = n > 0
-    rgba = None
+    rgba = table = None
     if opts.tf is not None and opts.order == "pre":
         rgba = classify_voxels_ref(grid, opts, lights, view)
+    if opts.tf is not None and opts.order == "preintegrated":
+        table = PreintegratedRef(grid, opts)
     for i in range(int(n.max(initial=0))):
         s, e = segments.bounds(float(i), t0, t1, dt, n, xp=segments.NUMPY)
         length = e - s
         p = a + b * (0.5 * (s + e))[:, None]
         # opacity_correction=false: every sample weighs one voxel length h (one TF opacity), as the kernel's
         weigh = length if opts.opacity_correction else voxel_length
-        if opts.tf is None:
+        if table is not None:
+            # the entry of the segment's end values (a whole step's), its optical depth scaled by length / dt
+            rgb, alpha = table.lookup(lookup_ref(data, a + b * s[:, None], grid.wrap, grid.filter),
+                                      lookup_ref(data, a + b * e[:, None], grid.wrap, grid.filter))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tau = np.where(length > 0.0, -np.log1p(-alpha) * (length / dt), 0.0)
+            tau = np.where(live, tau, 0.0)
+            C += (T * -np.expm1(-tau))[:, None] * rgb
+        elif opts.tf is None:
             tau = np.maximum(lookup_ref(data, p, grid.wrap, grid.filter), 0.0) * scale * weigh
         else:
             if rgba is None:
@@ -79,6 +93,155 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
         tau_acc = tau_acc + tau
         live = live & (i + 1 < n) & (tau_acc < tau_stop)
     return (None if opts.tf is None and source is None else C), T
+
+
+def _mean_neg_log(wa, wb):
+    r"""The mean of :math:`-\ln w` over w running linearly from ``wa`` to ``wb`` (>= 0, element-wise).
+
+    :math:`\frac{1}{w_b - w_a}\int_{w_a}^{w_b} -\ln w\,dw = 1 - \frac{w_b \ln w_b - w_a \ln w_a}{w_b - w_a}`
+    (with :math:`0 \ln 0 = 0`: a piece that becomes opaque at one end has the finite mean
+    :math:`1 - \ln w_a`). Where the ends nearly agree that difference cancels; with the midpoint m and
+    :math:`r = (w_b - w_a)/(w_a + w_b)`, the mean of :math:`-\ln(m(1+x))` over :math:`x \in [-r, r]` is
+    :math:`-\ln m + \sum_{k \ge 1} r^{2k}/(2k(2k+1)) = -\ln m + r^2/6 + r^4/20 + r^6/42 + O(r^8)`, used for
+    :math:`|r| < 10^{-3}` (the omitted terms below :math:`10^{-25}`). m = 0 (opaque throughout): +inf."""
+    m = 0.5 * (wa + wb)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(m > 0.0, (wb - wa) / (wa + wb), 0.0)
+        r2 = r * r
+        series = -np.log(m) + r2 * (1.0 / 6.0 + r2 * (1.0 / 20.0 + r2 / 42.0))
+        xlx = lambda w: np.where(w > 0.0, w * np.log(np.where(w > 0.0, w, 1.0)), 0.0)  # noqa: E731
+        direct = 1.0 - (xlx(wb) - xlx(wa)) / (wb - wa)
+    return np.where(m <= 0.0, np.inf, np.where(np.abs(r) < 1e-3, series, direct))
+
+
+#: Gauss-Legendre nodes and weights on [0, 1] for the transmittance's integral over a piece
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
+_GL_X, _GL_W = 0.5 * (_GL_X + 1.0), 0.5 * _GL_W
+
+
+def _tf_breaks(tf) -> np.ndarray:
+    """The values where the TF's colour or opacity stops being affine: a linear TF's control points, a
+    window's ends (float32, as the kernel compares with them)."""
+    if tf.kind == "window":
+        return np.array([np.float32(tf.lo), np.float32(tf.hi)], np.float64)
+    if tf.kind == "linear":
+        return np.asarray(tf.points[:, 0], np.float64)
+    raise ValueError(f"preintegral_ref: a 1D linear or window TF (got {tf.kind!r})")
+
+
+def preintegral_ref(tf, s_f, s_b, length_over_u: float):
+    r"""float64 pre-integral of segments whose value runs linearly from ``s_f`` to ``s_b``: ``(C (P, 3),
+    alpha (P,))``, the opacity-weighted colour and the opacity of each.
+
+    Derivation. Over the segment, :math:`s(u) = s_f + u(s_b - s_f)`, :math:`u \in [0, 1]`; with the TF's
+    opacity :math:`lpha(s)` per unit length u and :math:`\Lambda = \ell/u` (the segment's length in
+    those units), the optical depth to u is :math:`	au(u) = \Lambda \int_0^u -\ln(1 - lpha(s(v)))\,dv`
+    and :math:`C = \int_0^1 e^{-	au(u)}\,	au'(u)\,c(s(u))\,du`, :math:`lpha = 1 - e^{-	au(1)}`.
+    The u where s(u) crosses a break of the TF (:func:`_tf_breaks`) cut [0, 1] into pieces on which
+    :math:`lpha` and c are affine in u (a linear TF between two control points, or constant beyond
+    them; a window is constant between its ends). On a piece :math:`[u_a, u_b]` with :math:`w = 1 - lpha`
+    running linearly from :math:`w_a` to :math:`w_b`:
+
+    * :math:`	au(u_b) - 	au(u_a) = \Lambda (u_b - u_a)\,\overline{-\ln w}`, the mean in closed form
+      (:func:`_mean_neg_log`); the same at any u inside the piece, with w(u) as the far end;
+    * integrating by parts, :math:`\int_{u_a}^{u_b} e^{-	au}	au' c\,du = e^{-	au(u_a)} c_a -
+      e^{-	au(u_b)} c_b + c' \int_{u_a}^{u_b} e^{-	au}\,du`, and :math:`c'(u_b - u_a) = c_b - c_a`, so
+      the piece adds :math:`e^{-	au_a} c_a - e^{-	au_b} c_b + (c_b - c_a) S`, S the mean of
+      :math:`e^{-	au}` over the piece: the only quadrature, 24-point Gauss-Legendre of a smooth function
+      in [0, 1] (a piece that is opaque from its start has :math:`e^{-	au} = 0` inside and adds
+      :math:`e^{-	au_a} c_a`, a wall's colour).
+
+    The ends' :math:`lpha` and c are the affine extrapolation of the TF at the piece's quarter points
+    (inside it, so a window's jump at an end is not read on its wrong side). ``s_f = s_b``: one piece,
+    constant, :math:`lpha = 1 - (1 - lpha(s_f))^\Lambda`, :math:`C = c\,lpha`.
+    """
+    s_f = np.asarray(s_f, np.float64).ravel()
+    s_b = np.asarray(s_b, np.float64).ravel()
+    P = s_f.size
+    x = _tf_breaks(tf)
+    d = s_b - s_f
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(d[:, None] != 0.0, (x[None, :] - s_f[:, None]) / d[:, None], 1.0)
+    u = np.sort(np.clip(u, 0.0, 1.0), axis=1)
+    U = np.hstack([np.zeros((P, 1)), u, np.ones((P, 1))])
+    ua, width = U[:, :-1], np.diff(U, axis=1)  # (P, pieces)
+
+    def at(q):  # the TF at the piece's points ua + q width: (rgb (P, pieces, 3), alpha (P, pieces))
+        rgb, alpha = tf.eval_ref(s_f[:, None] + (ua + q * width) * d[:, None])
+        return np.asarray(rgb, np.float64), np.asarray(alpha, np.float64)
+
+    (c1, a1), (c3, a3) = at(0.25), at(0.75)
+    c_a, c_b = 1.5 * c1 - 0.5 * c3, 1.5 * c3 - 0.5 * c1
+    w_a = 1.0 - np.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0)
+    w_b = 1.0 - np.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+    lam = float(length_over_u)
+    with np.errstate(invalid="ignore"):
+        dtau = np.where(width > 0.0, lam * width * _mean_neg_log(w_a, w_b), 0.0)
+    tau_b = np.cumsum(dtau, axis=1)
+    tau_a = np.hstack([np.zeros((P, 1)), tau_b[:, :-1]])
+    # S: the mean of exp(-tau) over each piece, at the Gauss nodes g (w(u) linear in u)
+    g = _GL_X[None, None, :]
+    w_g = w_a[..., None] + g * (w_b - w_a)[..., None]
+    with np.errstate(invalid="ignore"):
+        inner = np.where(g * width[..., None] > 0.0,
+                         lam * (g * width[..., None]) * _mean_neg_log(w_a[..., None], w_g), 0.0)
+    S = np.sum(_GL_W * np.exp(-(tau_a[..., None] + inner)), axis=-1)
+    ea, eb = np.exp(-tau_a), np.exp(-tau_b)
+    C = np.sum(ea[..., None] * c_a - eb[..., None] * c_b + (c_b - c_a) * S[..., None], axis=1)
+    return C, -np.expm1(-tau_b[:, -1])
+
+
+class PreintegratedRef:
+    """The float64 twin of the pre-integration table and its lookup: entries of :func:`preintegral_ref` for
+    a whole step (h/f, in the TF's opacity unit) at the values ``lo + i (hi - lo)/(n - 1)``, i < n, over the
+    data's range (hi = lo + 1 for constant data; n the option's, else the automatic resolution), looked up
+    bilinearly in (front, back), clamped to the range, as the kernel's texture is (its texel i at
+    ``(i + 1/2)/n`` holds the value ``lo + i step``). Entries are computed as lookups need them."""
+
+    def __init__(self, grid: Grid, opts: RaycastOptions):
+        from rcq.volume.preintegrate import auto_resolution  # the resolution rule only, not the table
+
+        self.tf = opts.tf
+        self.lo, self.hi = float(grid.data.min()), float(grid.data.max())
+        if self.hi <= self.lo:
+            self.hi = self.lo + 1.0
+        self.n = int(opts.preintegration_table or auto_resolution(opts.tf, self.lo, self.hi))
+        self.step = (self.hi - self.lo) / (self.n - 1)
+        h = grid.voxel_length
+        self.length_over_u = (h / opts.samples_per_voxel) / opts.opacity_unit(h)
+        # the entries computed so far (NaN: not yet), where the table is at most 1024 x 1024
+        small = self.n * self.n <= 2**20
+        self._C = np.full((self.n * self.n, 3), np.nan) if small else None
+        self._A = np.full(self.n * self.n, np.nan) if small else None
+
+    def entries(self, i, j):
+        """``(C (P, 3), alpha (P,))`` of the table's entries (i, j): front value i, back value j (int arrays)."""
+        key = np.asarray(i, np.int64) * self.n + np.asarray(j, np.int64)
+        todo = np.unique(key if self._C is None else key[np.isnan(self._A[key])])
+        if todo.size:
+            C, A = preintegral_ref(self.tf, self.lo + (todo // self.n) * self.step,
+                                   self.lo + (todo % self.n) * self.step, self.length_over_u)
+            if self._C is None:  # a table too large to keep: these entries only
+                return C[np.searchsorted(todo, key)], A[np.searchsorted(todo, key)]
+            self._C[todo], self._A[todo] = C, A
+        return self._C[key], self._A[key]
+
+    def lookup(self, v_f, v_b):
+        """``(colour per unit opacity (N, 3), alpha (N,))`` of whole steps from ``v_f`` to ``v_b``."""
+        def split(v):
+            X = np.clip((np.asarray(v, np.float64) - self.lo) / self.step, 0.0, self.n - 1.0)
+            k = np.minimum(np.floor(X), self.n - 2).astype(np.int64)
+            return k, X - k
+
+        (y, fy), (x, fx) = split(v_f), split(v_b)
+        C, A = 0.0, 0.0
+        for dy, wy in ((0, 1.0 - fy), (1, fy)):
+            for dx, wx in ((0, 1.0 - fx), (1, fx)):
+                c, a = self.entries(y + dy, x + dx)
+                C, A = C + (wy * wx)[:, None] * c, A + wy * wx * a
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rgb = np.where(A[:, None] > 0.0, C / A[:, None], 0.0)
+        return rgb, A
 
 
 def adaptive_step_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active, behind: float = 0.0):

@@ -32,8 +32,11 @@ for piecewise-linear TFs; about 0.03 (f = 0.5) to 0.016 (f = 1) at M = 64
 and first order for a window TF, whose jumps dominate.
 
 Segments shorter than the step (the last one, and the first with jitter)
-are not in the table: they are classified at their midpoint, as ``post``
-does.
+are not in the table: they take the entry of their own end values (a whole
+step's) with its optical depth scaled by their length over the step (exact
+for a constant value; :mod:`rcq.march.march`). The float64 twin of the
+table and of the march is :mod:`rcq.march.march_ref` (its own
+pre-integration, :func:`~rcq.march.march_ref.preintegral_ref`).
 """
 
 from __future__ import annotations
