@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import warnings
 
 import drjit as dr
@@ -182,6 +183,27 @@ def new_caches() -> dict:
 HOMOGENEOUS_SCATTER_F = 16.0
 
 
+def _warn_flushed_opacities(grid: Grid, opts: RaycastOptions) -> None:
+    """A warning naming the TF's opacities that render as exactly 0 at this step
+    (:func:`rcq.optics.transfer.flushed_opacities`): subnormal numbers are flushed to 0 in the kernel."""
+    from rcq.optics.transfer import _F32_TINY, flushed_opacities
+
+    h = grid.voxel_length
+    ratio = (h / opts.samples_per_voxel) / opts.opacity_unit(h)
+    if opts.order == "preintegrated":  # the table's sums take a 64th of a step at a time
+        ratio /= 64.0
+    flushed = flushed_opacities(opts.tf, ratio)
+    if flushed:
+        where, a, tau = flushed[0]
+        more = f" (and {len(flushed) - 1} more)" if len(flushed) > 1 else ""
+        least = max(_F32_TINY, -math.expm1(-_F32_TINY / ratio))
+        warnings.warn(
+            f"raycast: transfer function {where}{more}: opacity {a:.4g} gives each step (samples_per_voxel="
+            f"{opts.samples_per_voxel:g}) an optical depth of {tau:.4g}, below float32's smallest normal "
+            f"({_F32_TINY:.4g}), which the kernel flushes to 0: the medium renders as exactly 0 where the TF "
+            f"takes this opacity; use 0 for it, or at least {least:.4g}", stacklevel=4)
+
+
 def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0), *, scatter=None,
               caches: dict | None = None, with_color: bool | None = None, behind: float = 0.0) -> MarchPlan:
     """The march's pieces for ``opts`` on ``grid``: ``lights`` shade (or scatter, with
@@ -192,6 +214,8 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     volumes share one compositor, coloured if any of them is). ``behind``: with ``error_target``, the largest
     radiance behind a sample besides this volume's TF (:meth:`VolumeRenderer.behind`)."""
     caches = caches if caches is not None else new_caches()
+    if opts.tf is not None:
+        _warn_flushed_opacities(grid, opts)
     inputs = json.dumps([[repr(li) for li in lights], [round(float(c), 6) for c in view], grid.scale])
     # the keys without the view: the caches keep the last two views' entries of one such family
     viewless = json.dumps([[repr(li) for li in lights], grid.scale])

@@ -3,6 +3,7 @@ opacities, traversed options given bools)."""
 
 import mitsuba as mi
 import numpy as np
+import pytest
 
 from rcq.march.march import march
 from rcq.march.march_ref import march_ref, preintegral_ref
@@ -120,3 +121,57 @@ def test_preintegrated_march_twin_hard_cases():
         assert np.all(np.isfinite(C)) and np.all(np.isfinite(C_ref)), name
         err_c, err_t = np.abs(C - C_ref).max(), np.abs(T - T_ref).max()
         assert err_c < tol and err_t < max(tol, 1e-4), (name, err_c, err_t)
+
+
+def _flush_render(scene, a, **kw):
+    import warnings
+
+    scene.integrator().set_options(tf=LinearTF([[0, 1, 1, 1, a], [1, 1, 1, 1, a]]), termination=0.0, **kw)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        img = np.array(mi.render(scene, spp=1))
+    said = [str(w.message) for w in caught if "smallest normal" in str(w.message)]
+    return float(img[..., :3].max()), said
+
+
+def test_opacities_that_the_kernel_flushes_to_zero_are_said():
+    """A TF opacity below float32's smallest normal (1.18e-38), or whose step's optical depth
+    -ln(1 - alpha) h/(f u) is, rendered as exactly 0 without a word: the kernel flushes subnormal numbers to
+    0. Steps: a black-background 8^3 grid of value 0.5, a linear TF of constant opacity a, colour 1.
+    Measured (post): a = 0 renders 0; the largest subnormal 0 at f = 1 and 4 (exact: 9.4e-38); the smallest
+    normal 9.4e-38 at f = 1 (exact) and 0 at f = 4; pre-integrated (its table sums a 64th of a step at a
+    time), 4 x the smallest normal renders 0 at f = 1, 64 x renders 6.0e-36 at f = 1 and 0 at f = 4. Now
+    each case rendered 0 in error warns, naming the control point, the step's optical depth and the
+    smallest opacity that renders; every other case says nothing (a = 0 included)."""
+    from tests.conftest import grid_scene
+
+    tiny = float(np.finfo(np.float32).tiny)
+    sub = float(np.nextafter(np.float32(tiny), np.float32(0)))
+    scene = mi.load_dict(grid_scene(np.full((8, 8, 8), 0.5, np.float32),
+                                    integrator={"type": "raycast", "tf": "linear", "tf_points": "0 1 1 1 0.5"}))
+    for order, a, f, zero in [("post", 0.0, 1, True), ("post", sub, 1, True), ("post", sub, 4, True),
+                              ("post", tiny, 1, False), ("post", tiny, 4, True), ("post", 4 * tiny, 4, False),
+                              ("preintegrated", 4 * tiny, 1, True), ("preintegrated", 64 * tiny, 1, False),
+                              ("preintegrated", 64 * tiny, 4, True)]:
+        top, said = _flush_render(scene, a, order=order, samples_per_voxel=f)
+        assert (top == 0.0) == zero, (order, a, f, top)
+        if a and zero:
+            assert len(said) == 1 and "control point 1 (value 0)" in said[0] and "renders as exactly 0" in said[0]
+        else:
+            assert not said, (order, a, f, said)
+            assert a == 0.0 or abs(top - 8 * a) < 1e-3 * 8 * a  # 8 voxels of opacity a, exactly
+    # the advice holds: the opacity it names as the least that renders does
+    _, said = _flush_render(scene, tiny, order="post", samples_per_voxel=4)
+    least = float(said[0].rsplit("at least ", 1)[1])
+    top, said = _flush_render(scene, least * 1.001, order="post", samples_per_voxel=4)
+    assert top > 0.0 and not said
+    # a rate set through mi.traverse is checked as well (the warning comes with the render's plan)
+    import warnings
+
+    _flush_render(scene, tiny, order="post", samples_per_voxel=1)
+    params = mi.traverse(scene)
+    params["integrator.samples_per_voxel"] = 4.0
+    params.update()
+    with pytest.warns(UserWarning, match=r"control point 1 .*samples_per_voxel=4\) an optical depth of 2\.9"):
+        warnings.simplefilter("always")
+        assert float(np.array(mi.render(scene, spp=1)).max()) == 0.0

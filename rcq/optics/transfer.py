@@ -145,6 +145,29 @@ def check_float32_distinct(values, name: str) -> None:
             "there); merge the two points or move one")
 
 
+def flushed_opacities(tf, ratio: float) -> list[tuple[str, float, float]]:
+    """``(where, alpha, tau)`` of the TF's positive opacities (a linear TF's control points, a window's or a
+    Levoy TF's ``alpha``) that the float32 kernel turns into exactly 0 on a whole step of ``ratio`` opacity
+    units (the step over ``opacity_unit_distance``, 1/f by default): the opacity itself below float32's
+    smallest normal (1.18e-38), or its step's optical depth ``tau = -ln(1 - alpha) * ratio`` below it. The
+    kernel computes with subnormal numbers flushed to 0 (measured: a constant opacity 1.18e-38 rendered
+    9.4e-38 across 8 voxels at f = 1 and 0 at f = 4; the largest subnormal 0 at both), so the medium renders
+    as 0 where the TF takes such an opacity, off the exact image by less than 1.2e-38 a step. Other TF kinds
+    (differentiated arrays): none."""
+    if tf.kind == "linear":
+        rows = [(f"control point {i + 1} (value {row[0]:g})", float(row[4])) for i, row in enumerate(tf.points)]
+    elif tf.kind in ("window", "levoy"):
+        rows = [(f"{tf.kind} 'alpha'", float(tf.alpha))]
+    else:
+        return []
+    out = []
+    for where, a in rows:
+        tau = -math.log1p(-a) * ratio if 0.0 < a < 1.0 else math.inf
+        if 0.0 < a and (a < _F32_TINY or tau < _F32_TINY):
+            out.append((where, a, tau))
+    return out
+
+
 @dataclass(frozen=True)
 class LinearTF:
     """Piecewise-linear transfer function through control points.
