@@ -44,6 +44,7 @@ from rcq.march.extent import (
     sensor_ray_origins,
     shape_is_grid_box,
 )
+from rcq.march.intervals import unit_box_interval_ref
 from rcq.options import SAMPLING_INTEGRATOR_PROPERTIES
 from rcq.renderer import VolumeRenderer
 from rcq.volume.grid import HeldArray, check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
@@ -119,9 +120,13 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         grids = self._grids
         self._warn_origins_inside(scene, medium, o)
         if self._box:
-            # the ray's maxt (a sensor's far_clip) ends the medium, as raycast's and the other shapes' pieces
-            # here (it was integrated to the box's far face: 0.14 against raycast's 0.35 with far_clip cutting)
+            # the ray's maxt (a sensor's far_clip) ends its first segment only, as volpath's (the rays it spawns
+            # at a surface have none) and the other shapes' pieces here: a camera outside the box reaches its
+            # entry face first and sees the whole box, one inside it sees the box cut at maxt
             maxt = np.broadcast_to(np.array(ray.maxt, dtype=np.float64).ravel(), (o.shape[0],))
+            M = grids[0].to_local
+            _, t_near, _ = unit_box_interval_ref(o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T)
+            maxt = np.where((t_near > 0.0) & (t_near < maxt), np.inf, maxt)
             tau = optical_depth_exact(grids[0], o, d, maxt)
             if medium is None or medium.ptr != grids[0].medium.ptr:
                 # volpath's rays from a sensor outside every medium leave the cube without entering it

@@ -26,14 +26,15 @@ def _clipped_camera(kind: str) -> dict:
 
 
 @pytest.mark.parametrize("kind", ["perspective", "orthographic"])
-def test_rcq_exact_ends_the_medium_at_far_clip_as_raycast(kind):
+def test_rcq_exact_takes_far_clip_as_raycast(kind):
     """The user renders a cube-shaped grid (a random 8^3 grid, scale 2, on [-1, 1]^3) seen from z = 4.5 with
     ``far_clip=4.6`` (the clip plane 1.1 inside the medium) with ``raycast`` and with ``rcq_exact``, the
-    float64 reference ``rcq compare`` reports raycast against. Before: rcq_exact integrated to the box's far
-    face and ignored the ray's maxt (image mean 0.1398 perspective / 0.1438 orthographic against raycast's
-    0.3488 / 0.3440; on scenes/absorb.xml with far_clip=3.8: 0.6068 against 0.6361), although its other
-    shapes' pieces (medium_intervals) did end at maxt. After: both 0.34875 / 0.34401 (within 1e-6 of
-    raycast at samples_per_voxel=64)."""
+    float64 reference ``rcq compare`` reports raycast against. review59: rcq_exact integrated to the box's far
+    face and ignored the ray's maxt, while raycast clipped the medium at maxt (image mean 0.1398 perspective /
+    0.1438 orthographic against raycast's 0.3488 / 0.3440), so review59 made rcq_exact clip too. Session 14:
+    both follow volpath, whose maxt ends the camera ray's first segment only (the rays spawned at the cube's
+    entry face have none, tests/test_review7.py): the whole cube is integrated by both (within 1e-4 of each
+    other at samples_per_voxel=64), and the unit-extinction cube's centre ray gives exp(-2), not exp(-1.1)."""
     cam = _clipped_camera(kind)
     rng = np.random.default_rng(1)
     data = rng.uniform(0, 1, (8, 8, 8)).astype(np.float32)
@@ -43,12 +44,13 @@ def test_rcq_exact_ends_the_medium_at_far_clip_as_raycast(kind):
         ims[integ["type"]] = np.array(mi.render(mi.load_dict(d), seed=3))[..., 0]
     assert np.abs(ims["raycast"] - ims["rcq_exact"]).max() < 1e-4, (ims["raycast"].mean(), ims["rcq_exact"].mean())
 
-    # and the clipped optical depth itself: a unit extinction cube, the centre ray 1.1 inside -> exp(-1.1)
+    # and the optical depth itself: a unit extinction cube, the centre ray's whole chord of 2 -> exp(-2), which
+    # the clip plane 1.1 inside the medium does not cut (it would give exp(-1.1) = 0.333)
     cam = dict(cam, fov=5) if kind == "perspective" else cam
     d = grid_scene(np.ones((4, 4, 4), np.float32), integrator={"type": "rcq_exact"}, sensor=cam,
                    env=[1.0, 1.0, 1.0])
     centre = np.array(mi.render(mi.load_dict(d)))[7:9, 7:9, 0]
-    assert np.allclose(centre, math.exp(-1.1), atol=2e-3), centre
+    assert np.allclose(centre, math.exp(-2.0), atol=2e-3), centre
 
 
 @pytest.mark.parametrize("pixel_format", ["rgb", "xyz"])

@@ -340,15 +340,14 @@ def test_a_bad_volume_tf_is_refused_when_given(value, said):
     assert said in str(e.value)
 
 
-@pytest.mark.xfail(strict=True, reason="not fixed (review7 found it late): raycast clips the medium at the "
-                   "sensor's far_clip; volpath applies far_clip to the camera ray's first segment only")
 def test_a_far_clip_inside_the_medium_is_volpaths():
     """A unit extinction cube [-1, 1]^3 seen along the z axis from z = 4.5 with ``far_clip=4.6``: the clip
     plane lies 1.1 inside the medium. volpath applies the far clip to the camera ray up to its first surface
     (the cube's null face at 3.5); the ray it spawns there has no far clip (``spawn_ray``: maxt = inf), so the
-    whole cube attenuates: T = exp(-2) = 0.135 (measured 0.1438 at 4096 spp, sigma 0.0054). raycast clips the
-    medium at 4.6: exp(-1.1) = 0.333. (A near_clip inside a box-shaped medium is a documented deviation:
-    README, "camera inside".)"""
+    whole cube attenuates: T = exp(-2) = 0.135 (measured 0.1438 at 4096 spp, sigma 0.0054). raycast clipped the
+    medium at 4.6: exp(-1.1) = 0.333 (an xfail until session 14); now it ends only the first segment at maxt,
+    as volpath: 0.13534. (A near_clip inside a box-shaped medium is a documented deviation: README, "camera
+    inside".)"""
     import math
 
     from tests.conftest import grid_scene

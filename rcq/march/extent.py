@@ -72,6 +72,7 @@ def _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max: int):
     start = mi.Float(0.0)  # where the current inside piece began
     ray = mi.Ray3f(o, d)
     t_acc = mi.Float(0.0)
+    clip = mi.Float(maxt)  # the camera ray's maxt, until its first surface (volpath: spawned rays have none)
     live = mi.Bool(active)
     while dr.hint(live, label="rcq_medium_walk"):
         si = scene.ray_intersect(ray, live)
@@ -79,9 +80,9 @@ def _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max: int):
         ours = si.is_valid() & (si.shape == shape_ptr)
         entering = ours & (dr.dot(si.n, ray.d) < 0.0)
         leaving = ours & ~entering
-        # A piece ends where the ray leaves the shape, or at maxt / infinity.
-        ends = inside & (leaving | (t_hit >= maxt) | ~si.is_valid())
-        t_end = dr.minimum(t_hit, maxt)
+        # A piece ends where the ray leaves the shape, or at maxt (first segment only) / infinity.
+        ends = inside & (leaving | (t_hit >= clip) | ~si.is_valid())
+        t_end = dr.minimum(t_hit, clip)
         for k in range(k_max):
             here = ends & (count == k)
             t_in[k] = dr.select(here, start, t_in[k])
@@ -89,7 +90,8 @@ def _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max: int):
         count = dr.select(ends, count + 1, count)
         start = dr.select(entering & ~inside, t_hit, start)
         inside = dr.select(entering, True, dr.select(leaving, False, inside))
-        live &= si.is_valid() & (t_hit < maxt)
+        live &= si.is_valid() & (t_hit < clip)
+        clip = dr.select(live, dr.inf, clip)
         t_acc = dr.select(live, t_hit, t_acc)
         ray = dr.select(live, si.spawn_ray(ray.d), ray)
     return t_in, t_out, count
@@ -155,15 +157,16 @@ def _walk_media(scene, table, o, d, maxt, active, start, k_max: int):
     begin = mi.Float(0.0)  # where the current piece began
     ray = mi.Ray3f(o, d)
     t_acc = mi.Float(0.0)
+    clip = mi.Float(maxt)  # the camera ray's maxt, until its first surface (volpath: spawned rays have none)
     live = mi.Bool(active)
     while dr.hint(live, label="rcq_media_walk"):
         si = scene.ray_intersect(ray, live)
         valid = si.is_valid()
         t_hit = dr.select(valid, t_acc + si.t, dr.inf)
         nxt = next_medium(table, si, ray.d, current)
-        past = (t_hit >= maxt) | ~valid
+        past = (t_hit >= clip) | ~valid
         ends = (current >= 0) & ((nxt != current) | past)
-        t_end = dr.minimum(t_hit, maxt)
+        t_end = dr.minimum(t_hit, clip)
         for k in range(k_max):
             here = ends & (count == k)
             t_in[k] = dr.select(here, begin, t_in[k])
@@ -172,7 +175,8 @@ def _walk_media(scene, table, o, d, maxt, active, start, k_max: int):
         count = dr.select(ends, count + 1, count)
         begin = dr.select(nxt != current, t_hit, begin)
         current = nxt
-        live &= valid & (t_hit < maxt)
+        live &= valid & (t_hit < clip)
+        clip = dr.select(live, dr.inf, clip)
         t_acc = dr.select(live, t_hit, t_acc)
         ray = dr.select(live, si.spawn_ray(ray.d), ray)
     return t_in, t_out, which, count

@@ -114,6 +114,9 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
           keep=None, outside=False):
     """Composite along rays ``o + t d``; returns ``(C or None, T or None, steps)``.
 
+    ``maxt``: the camera rays' ``maxt`` (a sensor's ``far_clip``), which, as in volpath, ends a ray's first
+    segment only (up to the box's entry face from outside, its exit face from inside).
+
     Front to back, ``C`` is the composited emission (None in physical mode
     without scattering) and ``T`` the transmittance; back to front, ``C``
     starts from ``background`` (``mi.Color3f``) and includes it, and ``T`` is
@@ -141,7 +144,11 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     a, b, hit, t_near, t_far = local_ray(plan.grid.to_local, o, d)
     active = mi.Bool(active)
     if intervals is None:
-        intervals = [(dr.maximum(t_near, 0.0), dr.minimum(t_far, maxt))]
+        # maxt (a sensor's far_clip) ends the camera ray's first segment only, as in volpath, whose rays spawned
+        # at a surface have none: from a camera outside the box, whose entry face it reaches first, the whole
+        # box is marched; from inside, the box is cut at maxt
+        entered = (t_near > 0.0) & (t_near < maxt)
+        intervals = [(dr.maximum(t_near, 0.0), dr.select(entered, t_far, dr.minimum(t_far, maxt)))]
         active &= hit
         if outside:  # a camera inside the box that is not in its medium (volpath: it exits into the exterior)
             active &= t_near >= 0.0
