@@ -541,6 +541,8 @@ class VolumeRenderer:
         constants = tuple((float(p["scale"]) if "scale" in p else 1.0,
                            tuple(np.array(p["albedo.value.value"], dtype=np.float64).ravel().tolist())
                            if physical and "albedo.value.value" in p else None,
+                           # an albedo gridvolume's data (a constant one is read as its value)
+                           HeldArray(p["albedo.data"].array) if physical and "albedo.data" in p else None,
                            # the phase function's g (Henyey-Greenstein): it scatters in physical mode alone
                            float(np.array(p["phase_function.g"]).ravel()[0])
                            if physical and "phase_function.g" in p else None) for p in media)
@@ -651,16 +653,14 @@ class VolumeRenderer:
                 "the data are positive, and physical mode clamps it at 0 there (the medium is transparent)",
                 stacklevel=3,
             )
-        if g.albedo is None:
-            warnings.warn("the medium's albedo is not a constant; physical mode renders "
-                          "absorption only (no scattering)", stacklevel=3)
-        elif g.albedo != 0.0 and not scene_lights(scene, "scattering") and scene.environment() is None:
+        # a varying albedo grid (albedo None) is refused by scattering() where it would scatter
+        if g.albedo and not scene_lights(scene, "scattering") and scene.environment() is None:
             warnings.warn(
                 f"albedo {g.albedo} but no emitter that physical mode scatters ('directional', 'point', "
                 "'constant', 'envmap'), so no scattered light is added",
                 stacklevel=3,
             )
-        elif g.albedo != 0.0 and scene.environment() is not None and self.options.env_samples == 0:
+        elif g.albedo and scene.environment() is not None and self.options.env_samples == 0:
             warnings.warn(
                 f"albedo {g.albedo} and an environment emitter, but env_samples=0: the environment's "
                 "scattered light is left out (volpath includes it)",
@@ -685,11 +685,20 @@ class VolumeRenderer:
         when it is to be added, else None. With several volumes (or one medium in several shapes) shadow
         rays are attenuated by every volume they cross (:class:`rcq.march.scatter.MediaExit`)."""
         g = self._grid if grid is None else grid
-        if not self.options.physical or not g.albedo or g.albedo is None:
+        if not self.options.physical or (g.albedo is not None and not g.albedo):
             return None
         environment = scene.environment() is not None and self.options.env_samples > 0
         if not self._volume_lights(g, scene_lights(scene, "scattering")) and not environment:
             return None
+        if g.albedo is None:  # an image of its absorption alone would lack all the light volpath scatters
+            (x, y, z), lo, hi, mean = g.albedo_grid if g.albedo_grid is not None else ((0, 0, 0), 0, 0, 0)
+            said = (f"an albedo gridvolume of {x}x{y}x{z} voxels whose values vary ({lo:.6g} to {hi:.6g}, mean "
+                    f"{mean:.6g})") if g.albedo_grid is not None else "an albedo that is not a constant"
+            raise SceneError(
+                f"single scattering takes one albedo per medium; the medium of {g.shape_id or 'a shape'!r} has "
+                f"{said}, which raycast does not model (volpath scatters by it; an image of the absorption "
+                f"alone would lack that light): give the medium one value, e.g. <float name=\"albedo\" "
+                f"value=\"{mean:.6g}\"/>, or albedo 0 for absorption alone")
         if g.albedo_rgb is not None:  # else the first channel would scatter as a grey albedo, silently
             rgb = ", ".join(f"{v:.6g}" for v in g.albedo_rgb)
             raise SceneError(f"single scattering takes a grey albedo; the medium of {g.shape_id or 'a shape'!r} "

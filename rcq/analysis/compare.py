@@ -499,6 +499,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     f_ref = reference_rate(grids)  # 16, or 64 where a scattering volume is a few voxels across
     checked = {"samples_per_voxel": f_ref, "termination": 0.0, **own, **(raycast_options or {})}
     probe.renderer.options = probe.renderer.options.with_(**checked)
+    for g in grids:  # what raycast refuses to scatter (an RGB albedo, a varying albedo grid), before rendering
+        probe.renderer.scattering(scene, g)
     mask = medium_pixels(scene)
     if not mask.any():  # a test on the background alone would pass whatever raycast does
         W, H = (int(v) for v in scene.sensors()[0].film().crop_size())

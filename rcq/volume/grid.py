@@ -59,6 +59,9 @@ class Grid:
     albedo: float | None = 0.0  # constant albedo, None if not constant
     #: a constant albedo whose channels differ (an ``rgb`` albedo), else None: single scattering refuses it
     albedo_rgb: tuple | None = None
+    #: an albedo ``gridvolume`` whose values vary: its (x, y, z) resolution, smallest, largest and mean value
+    #: (single scattering refuses it, naming them), else None
+    albedo_grid: tuple | None = None
     shape_id: str = ""
     #: what the lookup reads beyond the box: the gridvolume's wrap_mode, read from its lookups
     wrap: str = "clamp"
@@ -520,10 +523,11 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     _check_float32_range(data, _scale(params))
     old.lookup = old._rows = None  # free the old storage before the new one is made
     # the medium's constant albedo and phase function read again, as the scale (params.update() of each)
-    albedo, albedo_rgb = _albedo(params, old.albedo)
+    albedo, albedo_rgb, albedo_grid = _albedo(params, old.albedo)
     phase_name, phase_g = _phase(med, params)
     grid = Grid(data=data, to_local=old.to_local, scale=_scale(params),
-                albedo=albedo, albedo_rgb=albedo_rgb, shape_id=old.shape_id, wrap=old.wrap, filter=old.filter,
+                albedo=albedo, albedo_rgb=albedo_rgb, albedo_grid=albedo_grid, shape_id=old.shape_id,
+                wrap=old.wrap, filter=old.filter,
                 shape=old.shape, shapes=[old.shape], medium=med, phase_g=phase_g, phase_name=phase_name,
                 packed=old.packed)
     grid.signature, grid.checked_alone = old.signature, True
@@ -564,15 +568,32 @@ def _scale(params) -> float:
 
 
 def _albedo(params, default):
-    """The medium's constant albedo (its first channel; ``default`` when it is not constant) and, where its
-    channels differ (an ``rgb`` albedo), all of them (else None)."""
+    """The medium's constant albedo (its first channel; ``default`` when it is not constant), where its
+    channels differ (an ``rgb`` albedo) all of them (else None), and for an albedo ``gridvolume`` whose
+    values vary its resolution and range (:attr:`Grid.albedo_grid`; its albedo None). A gridvolume holding
+    one value in every voxel (per channel) is that constant: Mitsuba's lookup reads it everywhere, whatever
+    its placement, filter and wrap mode (Mitsuba's example scenes and converters write constant fields so)."""
+    if "albedo.data" in params:
+        values = np.array(params["albedo.data"], dtype=np.float32)  # min and max exact; the mean in float64
+        flat = values.reshape(-1, values.shape[-1]) if values.ndim == 4 else values.reshape(-1, 1)
+        if flat.size == 0:
+            return None, None, None
+        lo, hi = flat.min(0), flat.max(0)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise SceneError(f"the medium's 'albedo' grid holds {int((~np.isfinite(flat)).sum())} NaN/Inf "
+                             "values; clean it (e.g. numpy.nan_to_num) before rendering")
+        if np.array_equal(lo, hi):  # one value per channel in every voxel: a constant
+            rgb = tuple(float(v) for v in lo) if lo.size > 1 and np.ptp(lo) > 0 else None
+            return float(lo[0]), rgb, None
+        z, y, x = values.shape[:3]
+        return None, None, ((x, y, z), float(flat.min()), float(flat.max()), float(flat.mean(dtype=np.float64)))
     if "albedo.value.value" not in params:
-        return default, None
+        return default, None, None
     values = np.array(params["albedo.value.value"], dtype=np.float64).ravel()
     if not np.all(np.isfinite(values)):  # as the scale: NaN would make every scattering pixel NaN
         raise SceneError(f"the medium's 'albedo' must be finite (got {', '.join(f'{v:g}' for v in values)})")
     rgb = tuple(float(v) for v in values) if values.size > 1 and np.ptp(values) > 0 else None
-    return float(values[0]), rgb
+    return float(values[0]), rgb, None
 
 
 def _check_finite(data: np.ndarray) -> None:
@@ -657,7 +678,7 @@ def _grid_of(shape, data_format: str) -> Grid:
                          f"{key} a (Z, Y, X, 1) tensor with at least one voxel along each axis")
     data = data[..., 0]
     _check_finite(data)
-    albedo, albedo_rgb = _albedo(params, None)
+    albedo, albedo_rgb, albedo_grid = _albedo(params, None)
     scale = _scale(params)
     phase_name, phase_g = _phase(med, params)
     grid = Grid(
@@ -666,6 +687,7 @@ def _grid_of(shape, data_format: str) -> Grid:
         scale=scale,
         albedo=albedo,
         albedo_rgb=albedo_rgb,
+        albedo_grid=albedo_grid,
         shape_id=shape.id(),
         shape=shape,
         shapes=[shape],

@@ -1,0 +1,134 @@
+"""Review 65: a researcher's own scans and scene files, written the way other people write them (NIfTI
+affines, Mitsuba ``.vol`` grids of other tools, media in rotated boxes, spheres and meshes)."""
+
+import re
+import warnings
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+
+def _blob(n=8):
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1.0) - 0.5
+    return np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08).astype(np.float32)[..., None]
+
+
+def _albedo_scene(albedo, *, integrator=None, env=False):
+    """An 8^3 blob (scale 4) in a cube on [-1, 1]^3 under a sun, its medium's ``albedo`` as given (a float or
+    a gridvolume of its own), on a 12x12 film."""
+    T = mi.ScalarTransform4f
+    if isinstance(albedo, np.ndarray):
+        albedo = {"type": "gridvolume", "data": mi.TensorXf(albedo.astype(np.float32)), "accel": False}
+    d = {"type": "scene", "integrator": integrator or {"type": "raycast", "samples_per_voxel": 4.0},
+         "sun": {"type": "directional", "direction": [-0.3, -1.0, -0.2], "irradiance": 3.0},
+         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                  "interior": {"type": "heterogeneous", "albedo": albedo, "scale": 4.0,
+                               "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_blob()), "accel": False,
+                                           "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+         "sensor": {"type": "perspective", "fov": 40,
+                    "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}}}}
+    if env:
+        d["env"] = {"type": "constant", "radiance": 0.5}
+    return mi.load_dict(d)
+
+
+def _render(scene):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        img = np.array(mi.render(scene, spp=1, seed=3))
+    return img, [str(w.message) for w in caught]
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_an_albedo_grid_of_one_value_scatters_as_that_value(channels):
+    """A scene whose medium's albedo is a ``gridvolume`` holding one value (0.6) in every voxel, as Mitsuba's
+    own example scenes write an ``albedo.vol`` and as a converter writes a constant field (1 or 3 equal
+    channels), under a sun: ``mi.render`` warned "the medium's albedo is not a constant; physical mode renders
+    absorption only" and the image was black (mean 0.0; the same scene with ``<float name="albedo"
+    value="0.6"/>``: 0.0142, volpath's value). Now the grid's one value is the albedo: the image is the float
+    albedo's, bit for bit, without a warning."""
+    grid = np.full((4, 5, 6, channels), 0.6, np.float32)
+    img, said = _render(_albedo_scene(grid))
+    ref, _ = _render(_albedo_scene(0.6))
+    assert ref.mean() > 1e-3  # the sun's scattered light
+    assert not any("albedo" in m for m in said), said
+    np.testing.assert_array_equal(img, ref)
+
+
+def test_an_albedo_grid_of_zeros_renders_absorption_without_a_warning():
+    """An albedo ``gridvolume`` of zeros (an absorbing medium written with an albedo grid) under a sun and a
+    sky: the warning "renders absorption only (no scattering)" came, though absorption is all there is. Now
+    it is albedo 0: the image of ``albedo=0``, bit for bit, no warning."""
+    img, said = _render(_albedo_scene(np.zeros((3, 3, 3, 1), np.float32), env=True))
+    ref, _ = _render(_albedo_scene(0.0, env=True))
+    assert not any("albedo" in m for m in said), said
+    np.testing.assert_array_equal(img, ref)
+
+
+def test_an_albedo_grid_that_varies_is_refused_where_it_would_scatter():
+    """A medium whose albedo is a ``gridvolume`` that varies (0.3 on one half, 0.7 on the other: Mitsuba's
+    ``textures/albedo.vol`` kind), under a sun: raycast warned and rendered absorption alone, a black image
+    (mean 0.0) where volpath renders the sun's scattered light (``rcq compare`` of such a scene rendered for
+    12 s and said ``FAIL: raycast and volpath disagree``, exit 1). Now the render is refused, naming the
+    albedo grid, its range and mean, and the remedies (one albedo, or 0 for absorption alone)."""
+    from rcq.errors import SceneError
+
+    grid = np.full((4, 4, 4, 3), 0.3, np.float32)
+    grid[:, :, 2:] = 0.7
+    with pytest.raises(Exception) as info:  # mi.render's RuntimeError, the SceneError its cause
+        _render(_albedo_scene(grid))
+    inner = info.value
+    while inner.__cause__ is not None:
+        inner = inner.__cause__
+    assert isinstance(inner, SceneError), repr(inner)
+    assert re.search(r"albedo gridvolume of 4x4x4 voxels whose values vary \(0\.3 to 0\.7, mean 0\.5\).*"
+                     r"<float name=\"albedo\" value=\"0\.5\"/>, or albedo 0", str(inner)), str(inner)
+
+
+def test_an_albedo_grid_that_varies_renders_where_nothing_scatters():
+    """The varying albedo grid in TF mode (the albedo is not read) and in physical mode with nothing to
+    scatter (no light, no sky): rendered, as before, and without the refusal."""
+    grid = np.full((4, 4, 4, 1), 0.3, np.float32)
+    grid[:, :, 2:] = 0.7
+    tf = {"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 1.0}
+    img, _ = _render(_albedo_scene(grid, integrator=tf))
+    assert img[..., :3].max() > 0.1
+
+
+def test_compare_refuses_a_varying_albedo_grid_before_rendering(tmp_path):
+    """``rcq compare`` of a scene file whose medium has a varying albedo grid and a sun: it rendered
+    volpath's references (12 s at --quick --res 24) and said ``FAIL: raycast and volpath disagree`` (exit 1).
+    Now it is refused before anything is rendered or written, with the render's message."""
+    from rcq.analysis.compare import run_compare
+    from rcq.errors import SceneError
+    from rcq.io.volfile import write_vol
+
+    grid = np.full((4, 4, 4, 1), 0.3, np.float32)
+    grid[:, :, 2:] = 0.7
+    write_vol(str(tmp_path / "alb.vol"), grid)
+    write_vol(str(tmp_path / "dens.vol"), _blob())
+    xml = tmp_path / "s.xml"
+    xml.write_text("""<scene version="3.0.0">
+    <integrator type="raycast"/>
+    <sensor type="perspective"><float name="fov" value="40"/>
+        <transform name="to_world"><lookat origin="0.9, 1.1, 3.4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="4"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="12"/><integer name="height" value="12"/></film>
+    </sensor>
+    <emitter type="directional"><vector name="direction" value="-0.3, -1, -0.2"/></emitter>
+    <shape type="cube"><bsdf type="null"/>
+        <medium type="heterogeneous" name="interior">
+            <volume type="gridvolume" name="albedo"><string name="filename" value="alb.vol"/></volume>
+            <volume type="gridvolume" name="sigma_t"><string name="filename" value="dens.vol"/>
+                <boolean name="accel" value="false"/>
+                <transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/></transform>
+            </volume>
+        </medium>
+    </shape>
+</scene>""", encoding="utf-8")
+    out = tmp_path / "out"
+    with pytest.raises(SceneError, match="albedo"):
+        run_compare(str(xml), str(out), res=12, quick=True, progress=lambda *a: None)
+    assert not out.exists()
