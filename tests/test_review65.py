@@ -132,3 +132,20 @@ def test_compare_refuses_a_varying_albedo_grid_before_rendering(tmp_path):
     with pytest.raises(SceneError, match="albedo"):
         run_compare(str(xml), str(out), res=12, quick=True, progress=lambda *a: None)
     assert not out.exists()
+
+
+def test_compare_of_a_tf_scene_with_raycast_tf_none_says_where_to_set_it(tmp_path, capsys):
+    """``rcq scene scan.nii.gz -o s.xml`` (a TF scene), then ``rcq compare s.xml --raycast tf=none``: refused
+    with "... set tf='none' ...", which the user had just done. Now the message adds that ``--raycast`` sets
+    the agreement check's raycast only and that tf goes in the scene file (without ``--raycast tf``: as
+    before)."""
+    from rcq import cli
+    from rcq.scenes import path
+
+    for extra, said in (([], False), (["--raycast", "tf=none"], True)):
+        code = cli.main(["compare", path("demo.xml"), "-o", str(tmp_path / "out"), "--quick", "--res", "8", *extra])
+        err = capsys.readouterr().err
+        assert code == 2 and "uses a transfer function" in err, err
+        assert ("--raycast tf=none sets the agreement check's raycast only" in err) == said, err
+        assert ('set tf in the scene file (its <string name="tf" value="none"/>' in err) == said, err
+    assert not (tmp_path / "out").exists()

@@ -488,7 +488,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           f"{mi.variant()} volpath reads them through the texture unit's 8-bit interpolation "
                           "weights, rcq in float32; add <boolean name=\"accel\" value=\"false\"/> to each for a "
                           "float32 reference", stacklevel=3)
-    _check_comparable(scene)
+    try:
+        _check_comparable(scene)
+    except OptionError as exc:  # its "set tf='none'" told a user who had given --raycast tf=none to do it
+        if "tf" not in (raycast_options or {}):
+            raise
+        raise OptionError(f"{exc}. --raycast tf={raycast_options['tf']} sets the agreement check's raycast "
+                          "only (the speed rows sweep f on the scene's own): set tf in the scene file (its "
+                          "<string name=\"tf\" value=\"none\"/>, without the tf_* and shading options)") from None
     to_rgb = film_srgb(scene)  # an xyz film's X, Y, Z as linear sRGB: every number and FLIP below in sRGB
     # the agreement checks the scene's own raycast (its XML options; f = 16 and no early termination where
     # it sets neither), with --raycast on top
