@@ -97,6 +97,34 @@ def test_an_albedo_grid_that_varies_renders_where_nothing_scatters():
     assert img[..., :3].max() > 0.1
 
 
+def test_an_albedo_grid_assigned_through_traverse_is_read_again():
+    """A constant albedo grid (0.6) rendered, then ``params[...albedo.data]`` set to 0.3 everywhere and
+    ``params.update()``: the image is the 0.3 albedo's (half the scattered light: measured 0.0211 -> 0.0105);
+    then to a varying grid: refused as in the scene file (the grid's data are in raycast's scene key)."""
+    from rcq.errors import SceneError
+
+    scene = _albedo_scene(np.full((4, 4, 4, 1), 0.6, np.float32))
+    first, _ = _render(scene)
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("albedo.data"))
+    params[key] = mi.TensorXf(np.full((4, 4, 4, 1), 0.3, np.float32))
+    params.update()
+    second, _ = _render(scene)
+    ref, _ = _render(_albedo_scene(0.3))
+    np.testing.assert_array_equal(second, ref)
+    assert second.mean() < 0.6 * first.mean()
+    varying = np.full((4, 4, 4, 1), 0.3, np.float32)
+    varying[0] = 0.9
+    params[key] = mi.TensorXf(varying)
+    params.update()
+    with pytest.raises(Exception) as info:
+        _render(scene)
+    inner = info.value
+    while inner.__cause__ is not None:
+        inner = inner.__cause__
+    assert isinstance(inner, SceneError) and "whose values vary (0.3 to 0.9" in str(inner), repr(inner)
+
+
 def test_compare_refuses_a_varying_albedo_grid_before_rendering(tmp_path):
     """``rcq compare`` of a scene file whose medium has a varying albedo grid and a sun: it rendered
     volpath's references (12 s at --quick --res 24) and said ``FAIL: raycast and volpath disagree`` (exit 1).
