@@ -207,7 +207,8 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     if opts.physical and scatter is not None:
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
         source = make_source(grid, lights, scatter[0], scatter[1],
-                             dr.opaque(mi.Float, grid.voxel_length / f_shadow), exit=getattr(scatter, "exit", None))
+                             dr.opaque(mi.Float, grid.voxel_length / f_shadow), exit=getattr(scatter, "exit", None),
+                             medium=getattr(scatter, "medium", None))
     skipper = None
     if opts.error_target > 0.0:
         if grid.wrap != "clamp":
@@ -270,7 +271,7 @@ def colour_bound(plan: MarchPlan, lights, environment: float = 0.0) -> float:
         sc = plan.grid
         g = abs(float(sc.phase_g or 0.0))
         peak = (1.0 + g) / (4.0 * np.pi * (1.0 - g) ** 2) if g < 1.0 else float("inf")
-        return abs(float(sc.albedo or 0.0)) * (peak * sum(_light_bound(li, sc) for li in lights)
+        return abs(sc.albedo_max) * (peak * sum(_light_bound(li, sc) for li in lights)
                                                + 2.0 * environment)
     tf = opts.tf
     kind = getattr(tf, "kind", None)
@@ -653,26 +654,26 @@ class VolumeRenderer:
                 "the data are positive, and physical mode clamps it at 0 there (the medium is transparent)",
                 stacklevel=3,
             )
-        # a varying albedo grid (albedo None) is refused by scattering() where it would scatter
-        if g.albedo and not scene_lights(scene, "scattering") and scene.environment() is None:
+        albedo = g.albedo_max  # an albedo grid's largest value
+        if albedo and not scene_lights(scene, "scattering") and scene.environment() is None:
             warnings.warn(
-                f"albedo {g.albedo} but no emitter that physical mode scatters ('directional', 'point', "
+                f"albedo {albedo:g} but no emitter that physical mode scatters ('directional', 'point', "
                 "'constant', 'envmap'), so no scattered light is added",
                 stacklevel=3,
             )
-        elif g.albedo and scene.environment() is not None and self.options.env_samples == 0:
+        elif albedo and scene.environment() is not None and self.options.env_samples == 0:
             warnings.warn(
-                f"albedo {g.albedo} and an environment emitter, but env_samples=0: the environment's "
+                f"albedo {albedo:g} and an environment emitter, but env_samples=0: the environment's "
                 "scattered light is left out (volpath includes it)",
                 stacklevel=3,
             )
         f = self.options.samples_per_voxel
-        if g.albedo and g.medium is not None and g.medium.is_homogeneous() and f < HOMOGENEOUS_SCATTER_F and (
+        if albedo and g.medium is not None and g.medium.is_homogeneous() and f < HOMOGENEOUS_SCATTER_F and (
                 self._volume_lights(g, scene_lights(scene, "scattering"))
                 or (scene.environment() is not None and self.options.env_samples > 0)):
             # its one voxel is its shape's box: f samples across the whole medium
             warnings.warn(
-                f"the homogeneous medium of {g.shape_id or 'a shape'!r} scatters (albedo {g.albedo:g}) and is "
+                f"the homogeneous medium of {g.shape_id or 'a shape'!r} scatters (albedo {albedo:g}) and is "
                 f"one voxel, its shape's box ({g.voxel_length:.3g} across): samples_per_voxel={f:g} takes "
                 f"{f:g} samples across it, too few for its single scattering (2 gave a sphere's 19 % less light "
                 f"than volpath, 16 gave 0.5 %); set samples_per_voxel to {HOMOGENEOUS_SCATTER_F:g} or more",
@@ -685,20 +686,21 @@ class VolumeRenderer:
         when it is to be added, else None. With several volumes (or one medium in several shapes) shadow
         rays are attenuated by every volume they cross (:class:`rcq.march.scatter.MediaExit`)."""
         g = self._grid if grid is None else grid
-        if not self.options.physical or (g.albedo is not None and not g.albedo):
+        if not self.options.physical or not g.albedo_max:
             return None
         environment = scene.environment() is not None and self.options.env_samples > 0
         if not self._volume_lights(g, scene_lights(scene, "scattering")) and not environment:
             return None
-        if g.albedo is None:  # an image of its absorption alone would lack all the light volpath scatters
-            (x, y, z), lo, hi, mean = g.albedo_grid if g.albedo_grid is not None else ((0, 0, 0), 0, 0, 0)
-            said = (f"an albedo gridvolume of {x}x{y}x{z} voxels whose values vary ({lo:.6g} to {hi:.6g}, mean "
-                    f"{mean:.6g})") if g.albedo_grid is not None else "an albedo that is not a constant"
+        if g.albedo is None and (g.albedo_grid is None or not g.albedo_grid[4]):
+            # a coloured albedo grid (its channels differ somewhere): the first channel would scatter as grey
+            said = "an albedo that is not a constant"
+            if g.albedo_grid is not None:
+                (x, y, z), lo, hi, mean, _ = g.albedo_grid
+                said = (f"an albedo gridvolume of {x}x{y}x{z} voxels whose channels differ ({lo:.6g} to {hi:.6g}, "
+                        f"mean {mean:.6g})")
             raise SceneError(
-                f"single scattering takes one albedo per medium; the medium of {g.shape_id or 'a shape'!r} has "
-                f"{said}, which raycast does not model (volpath scatters by it; an image of the absorption "
-                f"alone would lack that light): give the medium one value, e.g. <float name=\"albedo\" "
-                f"value=\"{mean:.6g}\"/>, or albedo 0 for absorption alone")
+                f"single scattering takes a grey albedo; the medium of {g.shape_id or 'a shape'!r} has {said}: "
+                "give it one channel (e.g. their luminance), or albedo 0 for absorption alone")
         if g.albedo_rgb is not None:  # else the first channel would scatter as a grey albedo, silently
             rgb = ", ".join(f"{v:.6g}" for v in g.albedo_rgb)
             raise SceneError(f"single scattering takes a grey albedo; the medium of {g.shape_id or 'a shape'!r} "
@@ -710,7 +712,9 @@ class VolumeRenderer:
         exit = None if self._box_path else ShapeExit(scene, g.shape, g.medium)
         if len(self._grids) > 1 or len(g.shapes) > 1:
             exit = self._media_exit(scene, g)
-        return Scattering(float(g.albedo), float(g.phase_g), exit, environment)
+        # a grey albedo grid: each sample's albedo read from the medium (its largest value bounds the colours)
+        return Scattering(g.albedo_max, float(g.phase_g), exit, environment,
+                          medium=g.medium if g.albedo is None else None)
 
     def _media_exit(self, scene, g: Grid) -> MediaExit:
         """Shadow rays from ``g``'s samples through every volume (each at its own shadow step)."""
@@ -847,7 +851,7 @@ class VolumeRenderer:
         seed = ray_seed(sampler, active) if seed is None else seed
         draw = env_draw(scene.environment(), sc.g, opts.env_samples, seed, active)
         source = with_environment(plan.source, grid, draw, sc.albedo,
-                                  dr.opaque(mi.Float, grid.voxel_length / f_shadow), sc.exit)
+                                  dr.opaque(mi.Float, grid.voxel_length / f_shadow), sc.exit, sc.medium)
         return dataclasses.replace(plan, source=source)
 
     # -- gradients (rcq.march.adjoint) ------------------------------------------

@@ -67,24 +67,72 @@ def test_an_albedo_grid_of_zeros_renders_absorption_without_a_warning():
     np.testing.assert_array_equal(img, ref)
 
 
-def test_an_albedo_grid_that_varies_is_refused_where_it_would_scatter():
-    """A medium whose albedo is a ``gridvolume`` that varies (0.3 on one half, 0.7 on the other: Mitsuba's
-    ``textures/albedo.vol`` kind), under a sun: raycast warned and rendered absorption alone, a black image
-    (mean 0.0) where volpath renders the sun's scattered light (``rcq compare`` of such a scene rendered for
-    12 s and said ``FAIL: raycast and volpath disagree``, exit 1). Now the render is refused, naming the
-    albedo grid, its range and mean, and the remedies (one albedo, or 0 for absorption alone)."""
+def _cause(exc):
+    while exc.__cause__ is not None:
+        exc = exc.__cause__
+    return exc
+
+
+def _centred_scene(albedo, env=False):
+    """A 16^3 grid whose non-zero voxels (indices 6 to 9) keep the medium, trilinear support and all,
+    within u in (0.344, 0.656) of its cube on [-1, 1]^3, with ``albedo`` an 8^3 gridvolume (its own default
+    placement over the same cube) or a float."""
+    T = mi.ScalarTransform4f
+    data = np.zeros((16, 16, 16, 1), np.float32)
+    data[6:10, 6:10, 6:10] = 1.0
+    data[7:9, 7:9, 6:10] = 2.0
+    if isinstance(albedo, np.ndarray):
+        albedo = {"type": "gridvolume", "data": mi.TensorXf(albedo), "accel": False,
+                  "to_world": T().translate([-1, -1, -1]).scale(2)}
+    d = {"type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 4.0},
+         "sun": {"type": "directional", "direction": [-0.3, -1.0, -0.2], "irradiance": 3.0},
+         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                  "interior": {"type": "heterogeneous", "albedo": albedo, "scale": 4.0,
+                               "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data), "accel": False,
+                                           "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+         "sensor": {"type": "perspective", "fov": 30,
+                    "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}}}}
+    if env:
+        d["env"] = {"type": "constant", "radiance": 0.5}
+    return mi.load_dict(d)
+
+
+@pytest.mark.parametrize("env", [False, True])
+def test_an_albedo_grid_that_varies_scatters_by_its_value_at_each_sample(env):
+    """A medium whose albedo is a ``gridvolume`` that varies (Mitsuba's ``textures/albedo.vol`` kind), under
+    a sun (and a sky): raycast warned "the medium's albedo is not a constant; physical mode renders absorption
+    only" and rendered a black image under the sun alone (mean 0.0; volpath at max_depth 2: 0.0126), and
+    ``rcq compare`` said ``FAIL: raycast and volpath disagree`` (exit 1). Now each sample's albedo is read
+    from the medium (Mitsuba's sigma_s / sigma_t there, as volpath reads it): ``rcq compare`` of such scenes
+    passes (measured: a 0.3 / 0.7 grid in its own placement, p(image mean) 0.18; in a sphere larger than the
+    grids under a sky, 0.48; one of two media sharing a grid, 0.19). Here: an 8^3 albedo grid that is 0.6
+    where the medium is (its 4^3 central voxels and the trilinear reach of them) and 0.05 elsewhere gives the
+    image of ``albedo=0.6`` (to float32 rounding of the ratio), and the grid 0.05 everywhere another one."""
+    grid = np.full((8, 8, 8, 1), 0.05, np.float32)
+    grid[2:6, 2:6, 2:6] = 0.6
+    img, said = _render(_centred_scene(grid, env))
+    ref, _ = _render(_centred_scene(0.6, env))
+    low, _ = _render(_centred_scene(0.05, env))
+    assert not any("albedo" in m for m in said), said
+    assert np.abs(ref - low).max() > 0.02  # the albedo shows
+    np.testing.assert_allclose(img, ref, rtol=2e-5, atol=1e-7)
+
+
+def test_an_albedo_grid_whose_channels_differ_is_refused_where_it_would_scatter():
+    """An albedo ``gridvolume`` of 3 channels that differ (a coloured albedo) under a sun: rendered absorption
+    only (a black image) with a warning. Now refused as an ``rgb`` albedo is, naming the grid's size, range
+    and mean and the remedies."""
     from rcq.errors import SceneError
 
     grid = np.full((4, 4, 4, 3), 0.3, np.float32)
-    grid[:, :, 2:] = 0.7
+    grid[:, :, 2:, 1] = 0.7
     with pytest.raises(Exception) as info:  # mi.render's RuntimeError, the SceneError its cause
         _render(_albedo_scene(grid))
-    inner = info.value
-    while inner.__cause__ is not None:
-        inner = inner.__cause__
+    inner = _cause(info.value)
     assert isinstance(inner, SceneError), repr(inner)
-    assert re.search(r"albedo gridvolume of 4x4x4 voxels whose values vary \(0\.3 to 0\.7, mean 0\.5\).*"
-                     r"<float name=\"albedo\" value=\"0\.5\"/>, or albedo 0", str(inner)), str(inner)
+    assert re.search(r"grey albedo.*albedo gridvolume of 4x4x4 voxels whose channels differ \(0\.3 to 0\.7, "
+                     r"mean 0\.36.*one channel.*or albedo 0", str(inner)), str(inner)
 
 
 def test_an_albedo_grid_that_varies_renders_where_nothing_scatters():
@@ -100,7 +148,8 @@ def test_an_albedo_grid_that_varies_renders_where_nothing_scatters():
 def test_an_albedo_grid_assigned_through_traverse_is_read_again():
     """A constant albedo grid (0.6) rendered, then ``params[...albedo.data]`` set to 0.3 everywhere and
     ``params.update()``: the image is the 0.3 albedo's (half the scattered light: measured 0.0211 -> 0.0105);
-    then to a varying grid: refused as in the scene file (the grid's data are in raycast's scene key)."""
+    then to a coloured grid (channels that differ): refused as in a scene file (the grid's data are in
+    raycast's scene key)."""
     from rcq.errors import SceneError
 
     scene = _albedo_scene(np.full((4, 4, 4, 1), 0.6, np.float32))
@@ -113,28 +162,27 @@ def test_an_albedo_grid_assigned_through_traverse_is_read_again():
     ref, _ = _render(_albedo_scene(0.3))
     np.testing.assert_array_equal(second, ref)
     assert second.mean() < 0.6 * first.mean()
-    varying = np.full((4, 4, 4, 1), 0.3, np.float32)
-    varying[0] = 0.9
-    params[key] = mi.TensorXf(varying)
+    coloured = np.full((4, 4, 4, 3), 0.3, np.float32)
+    coloured[0, ..., 2] = 0.9
+    params[key] = mi.TensorXf(coloured)
     params.update()
     with pytest.raises(Exception) as info:
         _render(scene)
-    inner = info.value
-    while inner.__cause__ is not None:
-        inner = inner.__cause__
-    assert isinstance(inner, SceneError) and "whose values vary (0.3 to 0.9" in str(inner), repr(inner)
+    inner = _cause(info.value)
+    assert isinstance(inner, SceneError) and "whose channels differ (0.3 to 0.9" in str(inner), repr(inner)
 
 
-def test_compare_refuses_a_varying_albedo_grid_before_rendering(tmp_path):
-    """``rcq compare`` of a scene file whose medium has a varying albedo grid and a sun: it rendered
-    volpath's references (12 s at --quick --res 24) and said ``FAIL: raycast and volpath disagree`` (exit 1).
-    Now it is refused before anything is rendered or written, with the render's message."""
+def test_compare_refuses_a_coloured_albedo_grid_before_rendering(tmp_path):
+    """``rcq compare`` of a scene file whose medium has an albedo grid of channels that differ, and a sun: it
+    rendered volpath's references (6 to 12 s at --quick --res 24) and said ``FAIL: raycast and volpath
+    disagree`` (exit 1). Now it is refused before anything is rendered or written, with the render's message
+    (as a constant ``rgb`` albedo was refused only by raycast's render, after volpath's)."""
     from rcq.analysis.compare import run_compare
     from rcq.errors import SceneError
     from rcq.io.volfile import write_vol
 
-    grid = np.full((4, 4, 4, 1), 0.3, np.float32)
-    grid[:, :, 2:] = 0.7
+    grid = np.full((4, 4, 4, 3), 0.3, np.float32)
+    grid[:, :, 2:, 0] = 0.7
     write_vol(str(tmp_path / "alb.vol"), grid)
     write_vol(str(tmp_path / "dens.vol"), _blob())
     xml = tmp_path / "s.xml"
@@ -157,7 +205,7 @@ def test_compare_refuses_a_varying_albedo_grid_before_rendering(tmp_path):
     </shape>
 </scene>""", encoding="utf-8")
     out = tmp_path / "out"
-    with pytest.raises(SceneError, match="albedo"):
+    with pytest.raises(SceneError, match="albedo gridvolume of 4x4x4 voxels whose channels differ"):
         run_compare(str(xml), str(out), res=12, quick=True, progress=lambda *a: None)
     assert not out.exists()
 

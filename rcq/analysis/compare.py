@@ -92,7 +92,7 @@ def sample_bound(scene, grid) -> float:
     # the environment's largest radiance: an envmap's texels times its scale (the texels alone were 4x short
     # of a scale-4 envmap's, and the test's floor with them)
     bound = environment_bound(scene)
-    if grid.albedo:
+    if grid.albedo_max:
         g = abs(grid.phase_g or 0.0)
         p_max = (1 + g) / (4 * math.pi * (1 - g) ** 2)
         corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ grid.to_world.T
@@ -105,7 +105,7 @@ def sample_bound(scene, grid) -> float:
                 pos = np.array(light.vector)
                 r = np.linalg.norm(pos - np.clip(pos, lo, hi))
                 E += max(light.color) / max(r * r, 1e-4)
-        bound += grid.albedo * p_max * E
+        bound += grid.albedo_max * p_max * E
     return max(bound, 1e-6)
 
 
@@ -380,7 +380,7 @@ def _timed(scene, integrator, spp, seed):
 def few_voxels(grids) -> int | None:
     """The fewest voxels across (along its longest axis) of the scene's scattering volumes, where that is
     under 16 (a homogeneous medium is one voxel, its shape's box), else None."""
-    n = [max(g.resolution) for g in grids if (g.albedo or 0.0) > 0 or g.albedo is None]
+    n = [max(g.resolution) for g in grids if g.albedo_max > 0]
     return min(n) if n and min(n) < 16 else None
 
 
@@ -538,7 +538,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                       "the shape only)"
                       for sh in scene.shapes() if sh.is_medium_transition() and sh.exterior_medium() is not None
                       and (sh.exterior_medium().id() or "") in escaped_media))
-    albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
+    albedo = max(g.albedo_max for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
     hide = bool(probe.renderer.options.hide_emitters)  # volpath leaves the sky out too

@@ -115,6 +115,9 @@ class Scattering:
     g: float
     exit: ShapeExit | MediaExit | None = None
     environment: bool = False
+    #: the medium whose albedo gridvolume varies (grey in every voxel): each sample's albedo is read from it
+    #: (:func:`albedo_at`), and ``albedo`` is the grid's largest value (a bound); None: ``albedo`` everywhere
+    medium: object = None
 
     def __getitem__(self, i):  # (albedo, g) as before
         return (self.albedo, self.g)[i]
@@ -298,10 +301,31 @@ def make_shadow(grid: Grid, dt, exit: ShapeExit | MediaExit | None = None):
     return lambda x, w, t_max, weight=None: shape_shadow_transmittance(grid, exit, x, w, t_max, dt, M, weight)
 
 
-def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit | MediaExit | None = None):
-    """J(x, wi): the single-scattering source of the delta ``lights`` at world points x seen from direction
-    wi (``mi.Color3f``); shadow rays leave through ``exit`` (None: the grid's box)."""
+def albedo_at(medium, x):
+    """The albedo of ``medium`` at world points x, as volpath reads it at a scattering event: Mitsuba's
+    sigma_s / sigma_t there (``get_scattering_coefficients``: the albedo volume's lookup, whatever its own
+    placement, filter and wrap mode), first channel (a grey grid); 0 where sigma_t is 0 (nothing scatters)."""
+    mei = dr.zeros(mi.MediumInteraction3f, dr.width(x))
+    mei.p = mi.Point3f(dr.detach(x))
+    sigma_s, _, sigma_t = medium.get_scattering_coefficients(mei)
+    s, t = dr.detach(sigma_s[0]), dr.detach(sigma_t[0])
+    return dr.select(t != 0.0, s / dr.select(t != 0.0, t, 1.0), 0.0)
+
+
+def _albedo_fn(albedo: float, medium):
+    """x -> the albedo at world points x: ``medium``'s own (:func:`albedo_at`), or the constant ``albedo``."""
+    if medium is not None:
+        return lambda x: albedo_at(medium, x)
     alb = dr.opaque(mi.Float, albedo)
+    return lambda x: alb
+
+
+def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit | MediaExit | None = None,
+                medium=None):
+    """J(x, wi): the single-scattering source of the delta ``lights`` at world points x seen from direction
+    wi (``mi.Color3f``); shadow rays leave through ``exit`` (None: the grid's box). ``medium``: a medium
+    whose albedo varies, read at each x (:func:`albedo_at`; else ``albedo`` everywhere)."""
+    alb_at = _albedo_fn(albedo, medium)
     shadow = make_shadow(grid, dt, exit)
 
     def source(x, wi):
@@ -314,12 +338,13 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit
                 t_max = mi.Float(dr.inf)
             T_l = shadow(x, L, t_max)
             J += hg(dr.dot(wi, L), g) * T_l * E
-        return J * alb
+        return J * alb_at(x)
 
     def backward(x, wi, w_c):
         """Reverse mode: back-propagate ``w_c . J(x, wi)`` through the shadow marches (J detached).
 
         d(w_c . J)/d tau_k = -(w_c . alb p E_l) T_l for every segment k of light l's shadow ray."""
+        alb = alb_at(x)
         for light in lights:
             L, E = light.at(x)
             t_max = dr.norm(mi.Point3f(*light.vector) - x) if light.kind != "directional" else mi.Float(dr.inf)
@@ -471,10 +496,11 @@ def env_draw(env, g: float, k: int, seed, active):
 
 
 def with_environment(source, grid: Grid, draw, albedo: float, dt,
-                     exit: ShapeExit | MediaExit | None = None):
+                     exit: ShapeExit | MediaExit | None = None, medium=None):
     """J(x, wi) of ``source`` plus the environment's in-scattered light along the directions
-    ``draw(x, wi)`` gives (:func:`env_draw`; a list of (w, weight)), each with a shadow march from x."""
-    alb = dr.opaque(mi.Float, albedo)
+    ``draw(x, wi)`` gives (:func:`env_draw`; a list of (w, weight)), each with a shadow march from x.
+    ``medium``: as :func:`make_source`'s."""
+    alb_at = _albedo_fn(albedo, medium)
     shadow = make_shadow(grid, dt, exit)
 
     def env_source(x, wi):
@@ -482,13 +508,14 @@ def with_environment(source, grid: Grid, draw, albedo: float, dt,
         J_env = dr.zeros(mi.Color3f, dr.width(x))
         for w, weight in draw(x, wi):
             J_env += weight * shadow(x, w, mi.Float(dr.inf))
-        return J + J_env * alb
+        return J + J_env * alb_at(x)
 
     def backward(x, wi, w_c):
         """Reverse mode: ``source``'s, then the environment's shadow marches along the same directions
         (``draw`` is deterministic in x and the ray's seed): d(w_c . J)/d tau_k = -(w_c . alb W) T."""
         if hasattr(source, "backward"):
             source.backward(x, wi, w_c)
+        alb = alb_at(x)
         for w, weight in draw(x, wi):
             T = shadow(x, w, mi.Float(dr.inf))
             shadow(x, w, mi.Float(dr.inf), weight=-dr.sum(w_c * weight * alb) * T)

@@ -59,8 +59,9 @@ class Grid:
     albedo: float | None = 0.0  # constant albedo, None if not constant
     #: a constant albedo whose channels differ (an ``rgb`` albedo), else None: single scattering refuses it
     albedo_rgb: tuple | None = None
-    #: an albedo ``gridvolume`` whose values vary: its (x, y, z) resolution, smallest, largest and mean value
-    #: (single scattering refuses it, naming them), else None
+    #: an albedo ``gridvolume`` whose values vary: its (x, y, z) resolution, smallest, largest and mean value,
+    #: and whether its channels are equal in every voxel (grey: single scattering reads it at each sample; a
+    #: coloured one is refused), else None
     albedo_grid: tuple | None = None
     shape_id: str = ""
     #: what the lookup reads beyond the box: the gridvolume's wrap_mode, read from its lookups
@@ -113,6 +114,14 @@ class Grid:
         """World-space voxel edge lengths along the grid's x, y, z axes."""
         cols = self.to_world[:3, :3]
         return np.linalg.norm(cols, axis=0) / np.array(self.resolution, dtype=np.float64)
+
+    @property
+    def albedo_max(self) -> float:
+        """The largest albedo a sample can have: the constant albedo, or an albedo grid's largest value
+        (Mitsuba's trilinear or nearest lookup stays within its voxels' range)."""
+        if self.albedo is not None:
+            return float(self.albedo)
+        return float(self.albedo_grid[2]) if self.albedo_grid is not None else 0.0
 
     @property
     def voxel_length(self) -> float:
@@ -586,7 +595,9 @@ def _albedo(params, default):
             rgb = tuple(float(v) for v in lo) if lo.size > 1 and np.ptp(lo) > 0 else None
             return float(lo[0]), rgb, None
         z, y, x = values.shape[:3]
-        return None, None, ((x, y, z), float(flat.min()), float(flat.max()), float(flat.mean(dtype=np.float64)))
+        grey = bool(flat.shape[1] == 1 or np.all(flat == flat[:, :1]))
+        return None, None, ((x, y, z), float(flat.min()), float(flat.max()), float(flat.mean(dtype=np.float64)),
+                            grey)
     if "albedo.value.value" not in params:
         return default, None, None
     values = np.array(params["albedo.value.value"], dtype=np.float64).ravel()
