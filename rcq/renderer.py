@@ -655,15 +655,16 @@ class VolumeRenderer:
                 stacklevel=3,
             )
         albedo = g.albedo_max  # an albedo grid's largest value
+        said = f"{albedo:g}" if g.albedo is not None else f"up to {albedo:g}"
         if albedo and not scene_lights(scene, "scattering") and scene.environment() is None:
             warnings.warn(
-                f"albedo {albedo:g} but no emitter that physical mode scatters ('directional', 'point', "
+                f"albedo {said} but no emitter that physical mode scatters ('directional', 'point', "
                 "'constant', 'envmap'), so no scattered light is added",
                 stacklevel=3,
             )
         elif albedo and scene.environment() is not None and self.options.env_samples == 0:
             warnings.warn(
-                f"albedo {albedo:g} and an environment emitter, but env_samples=0: the environment's "
+                f"albedo {said} and an environment emitter, but env_samples=0: the environment's "
                 "scattered light is left out (volpath includes it)",
                 stacklevel=3,
             )
@@ -673,7 +674,7 @@ class VolumeRenderer:
                 or (scene.environment() is not None and self.options.env_samples > 0)):
             # its one voxel is its shape's box: f samples across the whole medium
             warnings.warn(
-                f"the homogeneous medium of {g.shape_id or 'a shape'!r} scatters (albedo {albedo:g}) and is "
+                f"the homogeneous medium of {g.shape_id or 'a shape'!r} scatters (albedo {said}) and is "
                 f"one voxel, its shape's box ({g.voxel_length:.3g} across): samples_per_voxel={f:g} takes "
                 f"{f:g} samples across it, too few for its single scattering (2 gave a sphere's 19 % less light "
                 f"than volpath, 16 gave 0.5 %); set samples_per_voxel to {HOMOGENEOUS_SCATTER_F:g} or more",

@@ -135,11 +135,11 @@ def test_an_albedo_grid_whose_channels_differ_is_refused_where_it_would_scatter(
                      r"mean 0\.36.*one channel.*or albedo 0", str(inner)), str(inner)
 
 
-def test_an_albedo_grid_that_varies_renders_where_nothing_scatters():
-    """The varying albedo grid in TF mode (the albedo is not read) and in physical mode with nothing to
-    scatter (no light, no sky): rendered, as before, and without the refusal."""
-    grid = np.full((4, 4, 4, 1), 0.3, np.float32)
-    grid[:, :, 2:] = 0.7
+def test_a_coloured_albedo_grid_renders_in_tf_mode():
+    """A coloured albedo grid (channels that differ) in TF mode, where the albedo is not read: rendered, as
+    before, not refused."""
+    grid = np.full((4, 4, 4, 3), 0.3, np.float32)
+    grid[:, :, 2:, 0] = 0.7
     tf = {"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 1.0}
     img, _ = _render(_albedo_scene(grid, integrator=tf))
     assert img[..., :3].max() > 0.1
