@@ -225,3 +225,29 @@ def test_compare_of_a_tf_scene_with_raycast_tf_none_says_where_to_set_it(tmp_pat
         assert ("--raycast tf=none sets the agreement check's raycast only" in err) == said, err
         assert ('set tf in the scene file (its <string name="tf" value="none"/>' in err) == said, err
     assert not (tmp_path / "out").exists()
+
+
+def test_vol_files_of_other_tools_headers_are_named(tmp_path):
+    """``.vol`` files as other tools write them: a header written big-endian (a Java or MATLAB
+    ``'ieee-be'`` writer), Mitsuba 0.6's uint8 encoding 3, a version byte 2. rcq said "encoding 16777216 is
+    not supported", "encoding 3 is not supported (only 1 = float32)" and "is not a Mitsuba .vol file
+    (version 3)". Now the big-endian header is named with the grid it reads as, the encoding with its
+    Mitsuba 0.6 name, the version byte with its value, each with what to do."""
+    import struct
+
+    from rcq.errors import SceneError
+    from rcq.io.volfile import check_vol, write_vol
+
+    good = tmp_path / "good.vol"
+    write_vol(str(good), np.ones((2, 3, 4), np.float32))
+    raw = good.read_bytes()
+    cases = {"be.vol": (raw[:4] + struct.pack(">iiiii", 1, 4, 3, 2, 1) + raw[24:],
+                        r"its header is big-endian \(read so: encoding 1, a 4x3x2x1 grid\).*write it little-endian"),
+             "u8.vol": (raw[:4] + struct.pack("<i", 3) + raw[8:],
+                        r"encoding 3 \(uint8, a Mitsuba 0\.6 encoding\) is not supported.*convert the data to float32"),
+             "v2.vol": (raw[:3] + b"\x02" + raw[4:], r"its version byte is 2, and Mitsuba 3 reads version 3 only")}
+    assert check_vol(str(good)) == (4, 3, 2, 1)
+    for name, (data, said) in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(SceneError, match=said):
+            check_vol(str(tmp_path / name))

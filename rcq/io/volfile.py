@@ -134,10 +134,22 @@ def check_vol(path: str, memory: int | None = None) -> tuple[int, int, int, int]
     if len(head) < HEADER.size:
         raise SceneError(f"volume file {path!r} is truncated: {size} bytes, shorter than a header")
     magic, version, enc, x, y, z, c, *_ = HEADER.unpack(head)
-    if magic != b"VOL" or version != 3:
+    if magic != b"VOL":
         raise SceneError(f"volume file {path!r} is not a Mitsuba .vol file (version 3)")
+    if version != 3:
+        raise SceneError(f"volume file {path!r} is not a Mitsuba .vol file (version 3): its version byte is "
+                         f"{version}, and Mitsuba 3 reads version 3 only")
     if enc != 1:
-        raise SceneError(f"volume file {path!r}: encoding {enc} is not supported (only 1 = float32)")
+        _, _, be_enc, *be_size = struct.unpack(">3sBiiiii", head[:24])
+        if be_enc == 1 and min(be_size) > 0:  # a tool that wrote the header in its own (big-endian) order
+            raise SceneError(
+                f"volume file {path!r}: its header is big-endian (read so: encoding 1, a "
+                f"{'x'.join(map(str, be_size))} grid); Mitsuba's .vol is little-endian, header and data: write it "
+                "little-endian (e.g. rcq.io.volfile.write_vol(path, data) of a (Z, Y, X) or (Z, Y, X, C) array)")
+        known = {2: "float16", 3: "uint8", 4: "quantized directions"}  # Mitsuba 0.6's other encodings
+        said = f" ({known[enc]}, a Mitsuba 0.6 encoding)" if enc in known else ""
+        raise SceneError(f"volume file {path!r}: encoding {enc}{said} is not supported (only 1 = float32, the "
+                         "one Mitsuba 3 reads): convert the data to float32 (e.g. rcq.io.volfile.write_vol)")
     if min(x, y, z, c) <= 0:
         raise SceneError(f"volume file {path!r}: header gives a size of {x}x{y}x{z}x{c}")
     voxels = x * y * z
