@@ -251,3 +251,25 @@ def test_vol_files_of_other_tools_headers_are_named(tmp_path):
         (tmp_path / name).write_bytes(data)
         with pytest.raises(SceneError, match=said):
             check_vol(str(tmp_path / name))
+
+
+def test_an_mgh_scans_nan_warning_does_not_name_a_nifti_reader(tmp_path):
+    """A FreeSurfer ``.mgz`` float map with a NaN and an Inf (nibabel writes it): read as 0 with the warning
+    "... read as 0, as ITK's NIfTI reader makes them", naming a reader of another format. Now: "as rcq reads
+    a NIfTI file's (ITK's NIfTI reader makes them so)"; a NIfTI file's warning is as before."""
+    import nibabel as nib
+
+    from rcq.io.readers import read_scan
+
+    d = np.ones((6, 5, 4), np.float32)
+    d[1, 2, 3], d[0, 0, 0] = np.nan, np.inf
+    nib.save(nib.MGHImage(d, np.eye(4)), str(tmp_path / "m.mgz"))
+    nib.save(nib.Nifti1Image(d, np.eye(4)), str(tmp_path / "m.nii.gz"))
+    for name, said in (("m.mgz", "as rcq reads a NIfTI file's (ITK's NIfTI reader makes them so)"),
+                       ("m.nii.gz", "as ITK's NIfTI reader makes them (")):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            scan = read_scan(str(tmp_path / name))
+        msgs = [str(w.message) for w in caught]
+        assert np.isfinite(scan.data).all() and scan.data.min() == 0.0
+        assert any("1 NaN and 1 Inf voxels" in m and said in m for m in msgs), msgs

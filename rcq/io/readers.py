@@ -393,8 +393,11 @@ def _say_nonfinite(path: str, nan: int, inf: int, first, became: float = 0.0) ->
     if nan or inf:
         what = " and ".join(f"{n} {name}" for n, name in ((nan, "NaN"), (inf, "Inf")) if n)
         how = "" if became == 0 else f"0, then the file's rescale, its scl_inter {became:g}; "
+        # an MGH file (nibabel's) is read as a NIfTI file is: its NaN and Inf as ITK's NIfTI reader makes them
+        said = ("as rcq reads a NIfTI file's (ITK's NIfTI reader makes them so)"
+                if path.lower().endswith(MGH_EXTENSIONS) else "as ITK's NIfTI reader makes them")
         warnings.warn(f"scan {path!r} holds {what} voxels (first at voxel x,y,z={first}): read as {became:g}, "
-                      f"as ITK's NIfTI reader makes them ({how}to render them otherwise, replace them first, e.g. "
+                      f"{said} ({how}to render them otherwise, replace them first, e.g. "
                       "numpy.nan_to_num(data, nan=0, posinf=VALUE, neginf=VALUE))", stacklevel=4)
 
 
