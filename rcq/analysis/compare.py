@@ -92,7 +92,7 @@ def sample_bound(scene, grid) -> float:
     # the environment's largest radiance: an envmap's texels times its scale (the texels alone were 4x short
     # of a scale-4 envmap's, and the test's floor with them)
     bound = environment_bound(scene)
-    if grid.albedo:
+    if grid.albedo_max:
         g = abs(grid.phase_g or 0.0)
         p_max = (1 + g) / (4 * math.pi * (1 - g) ** 2)
         corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ grid.to_world.T
@@ -105,7 +105,7 @@ def sample_bound(scene, grid) -> float:
                 pos = np.array(light.vector)
                 r = np.linalg.norm(pos - np.clip(pos, lo, hi))
                 E += max(light.color) / max(r * r, 1e-4)
-        bound += grid.albedo * p_max * E
+        bound += grid.albedo_max * p_max * E
     return max(bound, 1e-6)
 
 
@@ -380,7 +380,7 @@ def _timed(scene, integrator, spp, seed):
 def few_voxels(grids) -> int | None:
     """The fewest voxels across (along its longest axis) of the scene's scattering volumes, where that is
     under 16 (a homogeneous medium is one voxel, its shape's box), else None."""
-    n = [max(g.resolution) for g in grids if (g.albedo or 0.0) > 0 or g.albedo is None]
+    n = [max(g.resolution) for g in grids if g.albedo_max > 0]
     return min(n) if n and min(n) < 16 else None
 
 
@@ -488,7 +488,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           f"{mi.variant()} volpath reads them through the texture unit's 8-bit interpolation "
                           "weights, rcq in float32; add <boolean name=\"accel\" value=\"false\"/> to each for a "
                           "float32 reference", stacklevel=3)
-    _check_comparable(scene)
+    try:
+        _check_comparable(scene)
+    except OptionError as exc:  # its "set tf='none'" told a user who had given --raycast tf=none to do it
+        if "tf" not in (raycast_options or {}):
+            raise
+        raise OptionError(f"{exc}. --raycast tf={raycast_options['tf']} sets the agreement check's raycast "
+                          "only (the speed rows sweep f on the scene's own): set tf in the scene file (its "
+                          "<string name=\"tf\" value=\"none\"/>, without the tf_* and shading options)") from None
     to_rgb = film_srgb(scene)  # an xyz film's X, Y, Z as linear sRGB: every number and FLIP below in sRGB
     # the agreement checks the scene's own raycast (its XML options; f = 16 and no early termination where
     # it sets neither), with --raycast on top
@@ -499,6 +506,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     f_ref = reference_rate(grids)  # 16, or 64 where a scattering volume is a few voxels across
     checked = {"samples_per_voxel": f_ref, "termination": 0.0, **own, **(raycast_options or {})}
     probe.renderer.options = probe.renderer.options.with_(**checked)
+    for g in grids:  # what raycast refuses to scatter (an RGB albedo, a varying albedo grid), before rendering
+        probe.renderer.scattering(scene, g)
     mask = medium_pixels(scene)
     if not mask.any():  # a test on the background alone would pass whatever raycast does
         W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
@@ -529,7 +538,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                       "the shape only)"
                       for sh in scene.shapes() if sh.is_medium_transition() and sh.exterior_medium() is not None
                       and (sh.exterior_medium().id() or "") in escaped_media))
-    albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
+    albedo = max(g.albedo_max for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     max_depth = 2 if scattering else -1
     hide = bool(probe.renderer.options.hide_emitters)  # volpath leaves the sky out too
