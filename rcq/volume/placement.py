@@ -26,8 +26,8 @@ clamped (or wrapped, for ``wrap_mode`` repeat or mirror) outside. The
 weights along the other two axes sum to one, so :math:`R_a` depends on
 :math:`u_a` alone. Inside that slab :math:`R_a` is affine in :math:`p`: its
 slope is :math:`N_a` times row :math:`a` of ``to_local``. Each axis is found
-on its own, with one ramp tangent (4 bytes per voxel, built in Dr.Jit) and
-one batched lookup per step:
+on its own, with one ramp tangent (an unevaluated Dr.Jit expression: only
+the voxels the probes read are computed) and one batched lookup per step:
 
 1. probe the bounding box's centre (the image of :math:`u = (\tfrac12,
    \tfrac12, \tfrac12)` under any affine map: the box of a parallelepiped is
@@ -210,13 +210,17 @@ class _Probe:
 
     def _ramp_for(self, axis: int):
         if axis != self._axis:
-            self._ramp = None  # one ramp at a time (4 bytes per voxel): the old one, and the
+            self._ramp = None  # one ramp at a time: the old one, and the
             dr.clear_grad(self.tensor)  # data's gradient that still holds it, go first
             z, y, x, c = self.shape
             stride = (c, c * x, c * x * y)[axis]
             i = dr.arange(mi.UInt32, z * y * x * c)
+            # Left unevaluated: the lookup's forward derivative gathers the tangent at its corners, and Dr.Jit
+            # turns a gather from an expression of a counter into that expression of the gathered indices, so
+            # only the voxels a probe reads are computed (the same whole numbers, the same R bit for bit).
+            # Evaluated, each axis's ramp was a grid-sized array written in full: at 512^3 three 512 MiB
+            # first-touch writes, 5.7 of the 6.6 s of a first grid_to_local on a loaded 2-core machine.
             self._ramp = mi.TensorXf(mi.Float((i // stride) % self.shape[2 - axis]), self.shape)
-            dr.eval(self._ramp)
             self._axis = axis
         return self._ramp
 

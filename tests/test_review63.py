@@ -1,0 +1,102 @@
+"""review63: set-up costs before the first frame (big grids, long-lived sessions)."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.volume import placement as PL
+
+S = mi.ScalarTransform4f
+
+
+def _medium(data, to_world, **volume):
+    data = np.asarray(data, np.float32)
+    return mi.load_dict({
+        "type": "heterogeneous",
+        "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None] if data.ndim == 3 else data),
+                    "to_world": to_world, **volume},
+    })
+
+
+def _status(field: str) -> int:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(field):
+                return int(line.split()[1]) * 1024
+    raise KeyError(field)
+
+
+def _evaluated_ramp_for(self, axis):
+    """The probe's ramp as it was before review63: evaluated, a grid-sized array per axis."""
+    ramp = _LAZY(self, axis)
+    dr.eval(ramp)
+    return ramp
+
+
+_LAZY = PL._Probe._ramp_for
+
+
+PLACEMENTS = {
+    "rotated": ((20, 17, 23), S().translate([0.3, -1.2, 2.0]).rotate([0.6, 0.8, 0.0], 37).scale([0.6, 1.1, 2.4]),
+                {}),
+    "shear_repeat": ((16, 16, 16), S([[1, 0.5, 0.2, 0.1], [0, 1.2, 0.3, 0], [0.1, 0, 0.8, 0.4], [0, 0, 0, 1]]),
+                     {"wrap_mode": "repeat"}),
+    "mirror_far": ((12, 24, 9), S().translate([900.0, -400.0, 250.0]).rotate([0, 0, 1], 30).scale([2, 4, 6]),
+                   {"wrap_mode": "mirror"}),
+    "nearest": ((18, 21, 15), S().translate([0.5, 0, -1]).rotate([0, 0, 1], 30).scale([1, 2, 3]),
+                {"filter_type": "nearest"}),
+    "three_channels": ((10, 14, 12, 3), S().rotate([1, 1, 0], 25).scale([1.5, 0.7, 1.0]), {}),
+    "one_voxel_axis": ((1, 32, 24), S().rotate([0, 0, 1], 20).scale([0.01, 1.0, 1.5]), {}),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PLACEMENTS))
+def test_placement_from_unevaluated_ramp_is_the_evaluated_ones_bit_for_bit(name, monkeypatch):
+    """User: any scene with a gridvolume (its placement is read by ``grid_to_local`` at the first render).
+    The probe's ramp tangent is now left unevaluated (only the voxels the lookups read are computed); the
+    placement it decides must be the one the evaluated ramp decided, bit for bit, for trilinear and nearest
+    filters, clamp/repeat/mirror, several channels, a grid far from the origin and a one-voxel axis. (Also
+    checked at 256^3 and 512^3 with the rotated placement of benchmarks/placement_cost.py: equal.)"""
+    shape, T, kw = PLACEMENTS[name]
+    rng = np.random.default_rng(5)
+    params = mi.traverse(_medium(rng.uniform(0.1, 2.0, shape), T, **kw))
+    lazy = PL.grid_to_local(params)
+    monkeypatch.setattr(PL._Probe, "_ramp_for", _evaluated_ramp_for)
+    evaluated = PL.grid_to_local(params)
+    np.testing.assert_array_equal(lazy.view(np.uint64), evaluated.view(np.uint64))
+
+
+def test_placement_probe_allocates_no_grid_sized_ramp():
+    """User: a scene with a big grid, first render (the placement probe runs once per grid). Before, the
+    probe wrote one evaluated ramp per axis, each as large as the grid: at 512^3 three 512 MiB first-touch
+    writes, grid_to_local 6.6-9.2 s of a loaded 2-core machine's first call (5.7 s of it the ramps) and +514
+    MiB peak resident; after, 1.7 s (1.1 s of which is Mitsuba's two params.update() of the data) and +16 MiB.
+    256^3: 0.74-1.6 s -> 0.5-0.7 s, +66 MiB -> +16 MiB. Here: a 160^3 grid (16 MiB per ramp); the peak
+    resident memory the call adds must stay below a quarter of one ramp."""
+    try:
+        open("/proc/self/clear_refs", "w").close()
+    except OSError:
+        pytest.skip("no /proc/self/clear_refs to reset the peak resident set")
+    n = 160
+    i = dr.arange(mi.UInt32, n**3)
+    data = mi.TensorXf(mi.Float(i % 7) * 0.1 + 0.05, (n, n, n, 1))
+    T = S().translate([0.3, -1.2, 2.0]).rotate([0.6, 0.8, 0.0], 37).scale([0.6, 1.1, 2.4])
+    med = mi.load_dict({"type": "heterogeneous", "sigma_t": {"type": "gridvolume", "data": data, "to_world": T}})
+    del data, i
+    params = mi.traverse(med)
+    PL.grid_to_local(params)  # kernels compiled, Python-side caches warm
+    dr.sync_thread()
+    dr.flush_malloc_cache()  # no reuse of freed blocks: what the call allocates shows
+    before = _status("VmRSS")
+    with open("/proc/self/clear_refs", "w") as fh:
+        fh.write("5")
+    L = PL.grid_to_local(params)
+    dr.sync_thread()
+    added = _status("VmHWM") - before
+    ramp = 4 * n**3
+    assert added < ramp / 4, f"grid_to_local added {added / 2**20:.1f} MiB at peak (one ramp {ramp / 2**20:.0f} MiB)"
+    err = np.abs(L - np.array(T.inverse().matrix, dtype=np.float64)).max()
+    assert err < 1e-5
