@@ -2,9 +2,13 @@
 
 Mitsuba keeps one plugin registry per variant, and a Python plugin class
 derives from the variant's ``mi.SamplingIntegrator``. So the plugin modules
-are (re-)imported and registered for the current variant now and again
-from a variant callback, as Mitsuba does for its own Python integrators.
-JIT variants only: the ray caster is a Dr.Jit kernel.
+are imported and registered for the current variant now and again from a
+variant callback, as Mitsuba does for its own Python integrators. A module is
+executed once per variant: its namespace in each variant is kept, and a
+return to a variant puts that namespace back into the module (the same module
+object, as a reload would, but with the classes made there before, so an
+integrator made before the round trip is still an instance of the module's
+class). JIT variants only: the ray caster is a Dr.Jit kernel.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ import mitsuba as mi
 
 PLUGINS = {"raycast": ("raycast", "RaycastIntegrator"), "rcq_exact": ("exact", "ExactAbsorptionIntegrator")}
 _STATE = {"callback": False}
+#: (module name, variant) -> the module's namespace as executed in that variant
+_NAMESPACES: dict = {}
 
 
 def _refuse(name: str):
@@ -37,10 +43,25 @@ def _register_current() -> None:
             mi.register_integrator(name, _refuse(name))
         return
     for name, (module_name, class_name) in PLUGINS.items():
-        module = importlib.import_module(f"{__name__}.{module_name}")
-        if module.VARIANT != variant:
-            module = importlib.reload(module)  # its class must derive from this variant's base class
+        module = _module_for(f"{__name__}.{module_name}", variant)
         mi.register_integrator(name, getattr(module, class_name))
+
+
+def _module_for(full_name: str, variant: str):
+    """The plugin module ``full_name`` with its classes derived from ``variant``'s base classes: executed in
+    that variant once (imported, or reloaded in place), its namespace kept and put back on a later return
+    to the variant (a reload re-executed it, 20 ms of each switch between JIT variants, and made new
+    classes: integrators loaded before the round trip were no longer instances of the module's class)."""
+    module = importlib.import_module(full_name)
+    if module.VARIANT != variant:
+        kept = _NAMESPACES.get((full_name, variant))
+        if kept is not None:
+            module.__dict__.clear()
+            module.__dict__.update(kept)
+        else:
+            module = importlib.reload(module)  # its class must derive from this variant's base class
+    _NAMESPACES.setdefault((full_name, module.VARIANT), dict(module.__dict__))
+    return module
 
 
 def _on_variant_change(old: str | None, new: str | None) -> None:

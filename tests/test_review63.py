@@ -100,3 +100,51 @@ def test_placement_probe_allocates_no_grid_sized_ramp():
     assert added < ramp / 4, f"grid_to_local added {added / 2**20:.1f} MiB at peak (one ramp {ramp / 2**20:.0f} MiB)"
     err = np.abs(L - np.array(T.inverse().matrix, dtype=np.float64)).max()
     assert err < 1e-5
+
+
+def _slab_render(integrator_type: str = "raycast"):
+    from tests.conftest import grid_scene
+
+    scene = mi.load_dict(grid_scene(np.full((4, 4, 4), 0.5), integrator={"type": integrator_type},
+                                    env=[1.0, 1.0, 1.0], res=(4, 4)))
+    return np.array(mi.render(scene, spp=1))
+
+
+def test_variant_round_trip_keeps_the_plugin_classes_and_renders():
+    """User: a notebook session with rcq imported that switches variants, scalar_rgb -> llvm_ad_rgb ->
+    llvm_ad_mono -> llvm_ad_rgb -> llvm_ad_rgb. Before, each switch between JIT variants re-executed both plugin
+    modules (importlib.reload: 18-24 ms of rcq's per switch, on top of Mitsuba's own 0.17-0.3 s reload of its AD
+    integrators, which rcq does not cause; scalar <-> llvm switches cost rcq 20 us already), and the reload made
+    new classes: a raycast integrator loaded before the round trip was no longer an instance of
+    ``rcq.plugins.raycast.RaycastIntegrator``. Now a module runs once per variant and its namespace is put
+    back on return (rcq's part of a switch 36 us); the classes derive from the current variant's base, and
+    both plugins render the slab's exp(-1) in each variant."""
+    from rcq.plugins import exact, raycast
+
+    before = mi.load_dict({"type": "raycast"})
+    cls_rgb = raycast.RaycastIntegrator
+    try:
+        mi.set_variant("scalar_rgb")
+        with pytest.raises(Exception, match="not a JIT variant"):
+            mi.load_dict({"type": "raycast"})
+        mi.set_variant("llvm_ad_rgb")
+        assert raycast.RaycastIntegrator is cls_rgb and raycast.VARIANT == "llvm_ad_rgb"
+        np.testing.assert_allclose(_slab_render(), np.exp(-1.0), atol=1e-5)
+        mi.set_variant("llvm_ad_mono")
+        assert raycast.VARIANT == exact.VARIANT == "llvm_ad_mono"
+        assert raycast.RaycastIntegrator.__mro__[1] is mi.SamplingIntegrator
+        assert exact.ExactAbsorptionIntegrator.__mro__[1] is mi.SamplingIntegrator
+        assert isinstance(mi.load_dict({"type": "raycast"}), raycast.RaycastIntegrator)
+        np.testing.assert_allclose(_slab_render(), np.exp(-1.0), atol=1e-5)
+        np.testing.assert_allclose(_slab_render("rcq_exact"), np.exp(-1.0), atol=1e-5)
+        cls_mono = raycast.RaycastIntegrator
+    finally:
+        mi.set_variant("llvm_ad_rgb")
+    mi.set_variant("llvm_ad_rgb")
+    assert raycast.VARIANT == exact.VARIANT == "llvm_ad_rgb"
+    assert raycast.RaycastIntegrator is cls_rgb and cls_mono is not cls_rgb
+    assert raycast.RaycastIntegrator.__mro__[1] is mi.SamplingIntegrator
+    assert isinstance(before, raycast.RaycastIntegrator)
+    assert isinstance(mi.load_dict({"type": "raycast"}), raycast.RaycastIntegrator)
+    np.testing.assert_allclose(_slab_render(), np.exp(-1.0), atol=1e-5)
+    np.testing.assert_allclose(_slab_render("rcq_exact"), np.exp(-1.0), atol=1e-5)
