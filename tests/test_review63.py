@@ -148,3 +148,44 @@ def test_variant_round_trip_keeps_the_plugin_classes_and_renders():
     assert isinstance(mi.load_dict({"type": "raycast"}), raycast.RaycastIntegrator)
     np.testing.assert_allclose(_slab_render(), np.exp(-1.0), atol=1e-5)
     np.testing.assert_allclose(_slab_render("rcq_exact"), np.exp(-1.0), atol=1e-5)
+
+
+def _origins_ref(sensor):
+    """sensor_ray_origins as it was before review63: each origin against each kept one with np.allclose."""
+    from rcq.march.extent import sensor_position
+
+    p = sensor_position(sensor)
+    out = [p]
+    grid = np.linspace(0.0, 1.0, 9)
+    u = [0.5, 0.0, 1.0, 0.0, 1.0] + list(np.repeat(grid, 9))
+    v = [0.5, 0.0, 0.0, 1.0, 1.0] + list(np.tile(grid, 9))
+    ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
+    o = np.array([np.asarray(ray.o.x), np.asarray(ray.o.y), np.asarray(ray.o.z)], dtype=np.float64).T
+    for q in o.reshape(-1, 3):
+        if np.all(np.isfinite(q)) and not any(np.allclose(q, r, rtol=0.0, atol=1e-6) for r in out):
+            out.append(q)
+    return out
+
+
+@pytest.mark.parametrize("sensor", [
+    {"type": "perspective", "fov": 40, "near_clip": 0.5},
+    {"type": "perspective", "fov": 40, "near_clip": 1e-7},
+    {"type": "orthographic"},
+    {"type": "orthographic", "to_world": S().look_at([0, 0, 5], [0, 0, 0], [0, 1, 0]) @ S().scale([1e-7, 1e-7, 1])},
+])
+def test_sensor_ray_origins_are_the_pairwise_ones(sensor):
+    """User: the first frame of any scene (and every new pose of a fly-through): raycast checks whether the
+    camera's ray origins lie inside a volume. Its de-duplication of those 86 origins compared each with each
+    kept one through np.allclose (3600 calls with a near_clip: sensor_ray_origins 0.35-0.41 s of a loaded
+    2-core machine's first frame, _warn_camera_outside 0.36-0.42 s); now one array comparison per origin,
+    0.008-0.013 s for both. The points kept, and their order, must be those of the pairwise loop: all 86 on a
+    near plane, one for a pinhole with a tiny near_clip, clusters within 1e-6 merged."""
+    from rcq.march.extent import sensor_ray_origins
+
+    d = dict(sensor)
+    d.setdefault("to_world", S().look_at([0.3, 0.2, 4], [0, 0, 0], [0, 1, 0]))
+    d["film"] = {"type": "hdrfilm", "width": 16, "height": 12}
+    cam = mi.load_dict(d)
+    got, ref = sensor_ray_origins(cam), _origins_ref(cam)
+    assert len(got) == len(ref)
+    np.testing.assert_array_equal(np.array(got), np.array(ref))

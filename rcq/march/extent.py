@@ -251,8 +251,14 @@ def sensor_ray_origins(sensor) -> list:
         o = np.array([np.asarray(ray.o.x), np.asarray(ray.o.y), np.asarray(ray.o.z)], dtype=np.float64).T
     except Exception:  # noqa: BLE001 - a sensor plugin that samples no rays this way: its position only
         return out
+    # the first of each cluster within 1e-6 per coordinate, in order (as np.allclose(q, r, rtol=0, atol=1e-6)
+    # against each point kept: with a near_clip all 86 differ, and those 3600 calls took 0.35 s of a loaded
+    # machine's first frame, and of every frame of a fly-through, whose every pose is checked)
+    kept = np.empty((len(o.reshape(-1, 3)) + 1, 3))
+    kept[0], k = p, 1
     for q in o.reshape(-1, 3):
-        if np.all(np.isfinite(q)) and not any(np.allclose(q, r, rtol=0.0, atol=1e-6) for r in out):
+        if np.all(np.isfinite(q)) and not np.any(np.all(np.abs(kept[:k] - q) <= 1e-6, axis=1)):
+            kept[k], k = q, k + 1
             out.append(q)
     return out
 
