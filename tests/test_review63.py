@@ -189,3 +189,56 @@ def test_sensor_ray_origins_are_the_pairwise_ones(sensor):
     got, ref = sensor_ray_origins(cam), _origins_ref(cam)
     assert len(got) == len(ref)
     np.testing.assert_array_equal(np.array(got), np.array(ref))
+
+
+def _tfs():
+    from rcq.optics import transfer
+
+    tfs = [transfer.LinearTF([[0.0, 0, 0, 0, 0.0], [0.3, 1, 0, 0, 0.2], [0.7, 0, 1, 0, 0.9], [1.0, 0, 0, 1, 0.4]]),
+           transfer.LinearTF([[5.0, 1, 1, 1, 0.5]]),
+           transfer.WindowTF(lo=0.1, hi=0.6, color=(1.0, 0.5, 0.2), alpha=0.7)]
+    try:  # a TF built in code whose positions tie in float32 (eval_ref's other branch)
+        tfs.append(transfer.LinearTF([[0.0, 0, 0, 0, 0.0], [1.0, 1, 0, 0, 0.3], [1.0 + 2**-40, 0, 1, 0, 0.8],
+                                      [2.0, 0, 0, 1, 1.0]]))
+    except Exception:  # noqa: BLE001 - refused at construction: nothing to check there
+        pass
+    return tfs
+
+
+def test_tf_alpha_ref_is_eval_refs_alpha_bit_for_bit():
+    """The TF checks of a scan (``rcq render scan.nii.gz``: tf_warnings) read opacities only; they now take
+    ``alpha_ref``, which must give eval_ref's opacities exactly: values inside, beyond both ends, on the
+    points, float32 ties, NaN and +-inf."""
+    v = np.r_[np.linspace(-1.0, 3.0, 4001), 0.1, 0.6, np.float32(0.1), 1.0, 1.0 + 2**-40, 5.0, np.nan, np.inf, -np.inf,
+              1e300]
+    for tf in _tfs():
+        a = tf.alpha_ref(v)
+        b = tf.eval_ref(v)[1]
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(tf.alpha_ref(v.reshape(-1, 1)), b.reshape(-1, 1))
+
+
+def test_scan_tf_checks_compute_no_colours(monkeypatch):
+    """User: ``rcq render scan.nii.gz -o x.png`` of a 256^3 int16 scan (preset mr-generic): before its first
+    frame, tf_warnings evaluated the TF's float64 twin on 2M sampled voxels three times, each with colours
+    (three np.interp and a (2M, 3) float64 np.stack) that it threw away: 2.05 s of a loaded 2-core machine's
+    set-up (0.46 s warm); now 0.43 s (0.17 s warm), the same warnings. Checked here: no colour is computed,
+    and the warnings are those of eval_ref's opacities (a thin window that only interpolated values reach)."""
+    from rcq.optics import transfer
+    from rcq.scan import check
+
+    rng = np.random.default_rng(3)
+    data = rng.integers(0, 100, (20, 24, 28)).astype(np.float32)
+    data[::2] = 0.0
+    window = transfer.WindowTF(lo=0.25, hi=0.5, color=(1.0, 1.0, 1.0), alpha=1.0)  # no voxel inside
+    linear = transfer.LinearTF([[0.0, 0, 0, 0, 0.0], [50.0, 1, 1, 1, 0.5], [99.0, 1, 1, 1, 1.0]])
+    expected = {id(tf): check.tf_warnings(data, tf) for tf in (window, linear)}
+    assert "only values interpolated" in " ".join(expected[id(window)])
+
+    def colours(self, v):
+        raise AssertionError("tf_warnings evaluated the TF's colours")
+
+    monkeypatch.setattr(transfer.LinearTF, "eval_ref", colours)
+    monkeypatch.setattr(transfer.WindowTF, "eval_ref", colours)
+    for tf in (window, linear):
+        assert check.tf_warnings(data, tf) == expected[id(tf)]

@@ -343,6 +343,17 @@ class LinearTF:
         out = np.where(np.isnan(v)[..., None], np.nan, out)
         return out[..., :3], out[..., 3]
 
+    def alpha_ref(self, v):
+        """:meth:`eval_ref`'s opacities alone, the same values, without its colours (three more
+        interpolations and a (..., 3) float64 array: 1.6 of the 2.0 s that the checks of a 256^3 scan's
+        TF took, which read opacities only)."""
+        x = self.points[:, 0]
+        with np.errstate(over="ignore"):
+            tie = np.diff(x.astype(np.float32)) == 0
+        if tie.any():
+            return self.eval_ref(v)[1]
+        return np.interp(np.asarray(v, dtype=np.float64), x, self.points[:, 4])
+
     def to_json(self) -> dict:
         return {"type": "linear", "points": self.points.tolist()}
 
@@ -404,6 +415,12 @@ class WindowTF:
         inside = (v >= lo) & (v <= hi)
         rgb = np.where(inside[..., None], np.array(self.color), np.array(self.outside_color))
         return rgb, np.where(inside, self.alpha, 0.0)
+
+    def alpha_ref(self, v):
+        """:meth:`eval_ref`'s opacities alone (the same values), without its colours."""
+        v = _as_kernel_sees(v)
+        lo, hi = float(np.float32(self.lo)), float(np.float32(self.hi))
+        return np.where((v >= lo) & (v <= hi), self.alpha, 0.0)
 
     def to_json(self) -> dict:
         return {"type": "window", "lo": self.lo, "hi": self.hi, "color": list(self.color),

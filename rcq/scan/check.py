@@ -155,7 +155,7 @@ def _cells_reaching_opacity(data: np.ndarray, tf) -> float:
         corners = [slab[i:slab.shape[0] - 1 + i, j:slab.shape[1] - 1 + j, k:slab.shape[2] - 1 + k]
                    for i in (0, 1) for j in (0, 1) for k in (0, 1)]
         m, M = np.minimum.reduce(corners).ravel(), np.maximum.reduce(corners).ravel()
-        reach = (tf.eval_ref(m)[1] > 0) | (tf.eval_ref(M)[1] > 0)
+        reach = (tf.alpha_ref(m) > 0) | (tf.alpha_ref(M) > 0)
         if knots.size:
             reach |= np.searchsorted(knots, M, "right") > np.searchsorted(knots, m, "left")
         hit, total = hit + int(np.count_nonzero(reach)), total + reach.size
@@ -171,7 +171,7 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
     data = np.asarray(data)
     lo, hi, pad, share = own_range(data, padding)  # the scanner's padding voxels left out of the range
     sub = _sample(data).astype(np.float64)
-    _, alpha = tf.eval_ref(sub)
+    alpha = tf.alpha_ref(sub)
     x0, x1 = _tf_span(tf)
     padded = "" if pad is None else \
         f" (and {100 * share:.3g}% of the voxels hold {padding_text(pad)}, the scanner's padding)"
@@ -191,7 +191,7 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
             out.append(f"no voxel falls where the transfer function has opacity{between}: the image will be empty "
                        f"({where})")
     else:
-        _, a_faces = tf.eval_ref(_faces(data).astype(np.float64))
+        a_faces = tf.alpha_ref(_faces(data).astype(np.float64))
         if float(a_faces.min()) >= OPAQUE:
             out.append(f"every voxel on the grid's faces has opacity >= {OPAQUE:g} per voxel: rays stop at the "
                        f"first voxel and the image shows the box's surface ({where})")
@@ -200,7 +200,7 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
     # beyond its points a TF holds its end values: the sign of other units is an opaque end over the data's bulk
     # (a [0, 1] TF ending opaque on Hounsfield units: a white block); a TF transparent beyond both ends (a window
     # or a hat around an iso-value, as scenes/iso.xml's) is narrow by design and shows the iso-surface
-    _, a_ends = tf.eval_ref(np.array([x0 - 1.0 - abs(x0), x1 + 1.0 + abs(x1)]))
+    a_ends = tf.alpha_ref(np.array([x0 - 1.0 - abs(x0), x1 + 1.0 + abs(x1)]))
     beyond = float(np.mean(((own < x0) & (a_ends[0] > 0)) | ((own > x1) & (a_ends[1] > 0)))) if own.size else 0.0
     if inside < 0.01 and beyond >= 0.01 and 0 < x1 - x0 < 0.05 * (hi - lo):
         share = "no voxel lies" if inside == 0 else f"only {100 * inside:.2g}% of the voxels lie"
