@@ -242,3 +242,37 @@ def test_scan_tf_checks_compute_no_colours(monkeypatch):
     monkeypatch.setattr(transfer.WindowTF, "eval_ref", colours)
     for tf in (window, linear):
         assert check.tf_warnings(data, tf) == expected[id(tf)]
+
+
+def test_scene_tf_checks_read_the_grid_without_copying_it():
+    """User: ``rcq render scene.xml -o x.png`` of a scene with a big grid (``rcq render`` checks the scene's TF
+    against its grid before rendering: scan.check.scene_warnings). Before, the check made a float32 host copy
+    of the whole grid (np.array of the tensor) before the render made its own: 256^3, scene_warnings 3.4 s of
+    a loaded 2-core machine (np.array alone 1.0-2.4 s: first touch of 64 MiB); now it reads the tensor's
+    memory in place (np.asarray, on the CPU a view), 1.15 s, and its peak adds only the checks' strided
+    sample. Here a 200^3 grid (31 MiB): the peak the call added was 52.6 MiB, now 21.9 MiB (the sample and its
+opacities, float64); it must stay below the grid's size."""
+    from rcq.scan.check import scene_warnings
+    from tests.conftest import grid_scene
+
+    try:
+        open("/proc/self/clear_refs", "w").close()
+    except OSError:
+        pytest.skip("no /proc/self/clear_refs to reset the peak resident set")
+    n = 200
+    i = dr.arange(mi.UInt32, n**3)
+    d = grid_scene(np.zeros((2, 2, 2)), integrator={"type": "raycast", "tf": "window", "tf_lo": 0.2, "tf_hi": 0.4})
+    d["cube"]["interior"]["sigma_t"]["data"] = mi.TensorXf(mi.Float(i % 11) * 0.1, (n, n, n, 1))
+    del i
+    scene = mi.load_dict(d)
+    expected = scene_warnings(scene)  # warm: imports, the TF's tables
+    dr.sync_thread()
+    dr.flush_malloc_cache()
+    before = _status("VmRSS")
+    with open("/proc/self/clear_refs", "w") as fh:
+        fh.write("5")
+    found = scene_warnings(scene)
+    added = _status("VmHWM") - before
+    grid = 4 * n**3
+    assert found == expected
+    assert added < grid, f"scene_warnings added {added / 2**20:.1f} MiB at peak (grid {grid / 2**20:.0f} MiB)"

@@ -223,9 +223,15 @@ def scene_warnings(scene) -> list[str]:
     params = mi.traverse(shapes[0].interior_medium())
     if "sigma_t.data" not in params:
         return []
-    data = np.array(params["sigma_t.data"], dtype=np.float32)
+    tensor = params["sigma_t.data"]
+    # read where it lies (on the CPU a view of the tensor's memory, no copy: the checks only read it, and the
+    # tensor is held until they return); np.array made a host copy of the grid before the render made its own
+    # (256^3: 1 s of a loaded machine's first touch of 64 MiB)
+    data = np.asarray(tensor)
     if data.ndim != 4 or data.shape[3] != 1:
         return []
     # a TF classifies the grid's values (the medium's scale is physical); post and preintegrated classify the
     # values between them too
-    return tf_warnings(data[..., 0], tf, interpolated=options.order != "pre")
+    found = tf_warnings(data[..., 0], tf, interpolated=options.order != "pre")
+    del data, tensor
+    return found
