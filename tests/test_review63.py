@@ -276,3 +276,34 @@ opacities, float64); it must stay below the grid's size."""
     grid = 4 * n**3
     assert found == expected
     assert added < grid, f"scene_warnings added {added / 2**20:.1f} MiB at peak (grid {grid / 2**20:.0f} MiB)"
+
+
+def _block_bound_ref(values, k, wrap, op):
+    """rcq.march.skip._block_bound as it was before review63: x, then y, then z over the whole grid."""
+    from rcq.march.skip import _block_reduce, _outside_ends
+
+    out = values
+    for axis in (2, 1, 0):
+        before, after = _outside_ends(out, axis, k, wrap)
+        out = op(_block_reduce(out, axis, k, op), op(before, after))
+    return out
+
+
+@pytest.mark.parametrize("shape", [(37, 50, 61), (9, 17, 3), (1, 5, 8), (8, 8, 8), (16, 9, 1), (2, 2, 2), (17, 1, 33)])
+def test_block_bounds_by_rows_are_the_whole_grid_ones(shape):
+    """User: the first frame of any grid scene (empty-space skipping reads per-block bounds, computed once per
+    grid: rcq.march.skip.data_bounds). They are now computed one row of blocks at a time (256^3: 0.76-1.5 s ->
+    0.10 s on a loaded 2-core machine); the bounds must be the whole-grid passes' for every wrap mode, block
+    size, ragged last blocks and one-voxel axes."""
+    from rcq.march.skip import _block_bound, _block_extrema
+
+    values = np.random.default_rng(sum(shape)).normal(size=shape).astype(np.float32)
+    for wrap in ("clamp", "repeat", "mirror"):
+        for k in (1, 2, 4, 8, 16):
+            for op in (np.minimum, np.maximum):
+                ref = _block_bound_ref(values, k, wrap, op)
+                got = _block_bound(values, k, wrap, op)
+                assert got.dtype == ref.dtype and got.shape == ref.shape
+                np.testing.assert_array_equal(got, ref)
+            lo, hi = _block_extrema(values, k, wrap)
+            assert np.all(lo <= hi)

@@ -106,12 +106,30 @@ def _block_extrema(values: np.ndarray, k: int, wrap: str = "clamp"):
 
 
 def _block_bound(values: np.ndarray, k: int, wrap: str, op) -> np.ndarray:
-    """One of :func:`_block_extrema`'s two: ``op`` np.minimum (the blocks' minima) or np.maximum."""
-    out = values
-    for axis in (2, 1, 0):
-        before, after = _outside_ends(out, axis, k, wrap)
-        out = op(_block_reduce(out, axis, k, op), op(before, after))
-    return out
+    """One of :func:`_block_extrema`'s two: ``op`` np.minimum (the blocks' minima) or np.maximum.
+
+    One row of blocks along z at a time: its planes and the two beyond its ends (wrapped as
+    :func:`_outside_ends` wraps them) reduced to one (Y, X) plane, then y and x on that plane. The box is
+    a product of intervals, so the order of the axes does not change the extrema. (Reducing x first over
+    the whole grid made strided passes and grid-sized temporaries: 0.76-1.5 s for both bounds of a 256^3
+    grid on a loaded 2-core machine, now 0.10 s; at 512^3 the first frame's block bounds took most of its
+    9.4 s of plans.)"""
+    Z = values.shape[0]
+    B = -(-Z // k)
+    rows = []
+    for b in range(B):
+        z0, z1 = b * k, min(b * k + k, Z)
+        before = b * k - 1 if b > 0 else (Z - 1 if wrap == "repeat" else 0)
+        after = (b + 1) * k if b < B - 1 else (0 if wrap == "repeat" else Z - 1)
+        plane = op.reduce(values[z0:z1], axis=0)
+        op(plane, values[before], out=plane)
+        op(plane, values[after], out=plane)
+        out = plane[None]
+        for axis in (2, 1):
+            lo, hi = _outside_ends(out, axis, k, wrap)
+            out = op(_block_reduce(out, axis, k, op), op(lo, hi))
+        rows.append(out)
+    return np.concatenate(rows, axis=0)
 
 
 def _block_reduce(a: np.ndarray, axis: int, k: int, op) -> np.ndarray:
