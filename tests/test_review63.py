@@ -307,3 +307,25 @@ def test_block_bounds_by_rows_are_the_whole_grid_ones(shape):
                 np.testing.assert_array_equal(got, ref)
             lo, hi = _block_extrema(values, k, wrap)
             assert np.all(lo <= hi)
+
+
+def test_placement_probe_kernels_are_the_same_on_every_call():
+    """User: any grid scene's first render in a new process (``rcq render``, a notebook restarted): Dr.Jit's
+    kernel cache on disk should make the placement probe compile nothing there. Dr.Jit writes a NumPy input's
+    alignment into the kernel, and the probe's points were wherever NumPy put them, so with the ramp's
+    arithmetic inside the probe's kernels (review63's first fix) 3 of its 6 kernels were compiled again in
+    every process (warm cache: grid_to_local of an 83^3 grid 0.30-0.41 s, 0.22-0.3 s of it compiling); the
+    points are now 64-byte aligned: nothing compiled, 0.04-0.06 s. Checked: three calls run the same kernels
+    (the same hashes)."""
+    T = S().translate([0.3, -1.2, 2.0]).rotate([0.6, 0.8, 0.0], 37).scale([0.6, 1.1, 2.4])
+    params = mi.traverse(_medium(np.random.default_rng(0).random((11, 13, 17)), T))
+    calls = []
+    for _ in range(3):
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        try:
+            PL.grid_to_local(params)
+            dr.sync_thread()
+            calls.append([k["hash"] for k in dr.kernel_history() if str(k.get("type")) == "KernelType.JIT"])
+        finally:
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert calls[0] and calls[0] == calls[1] == calls[2]

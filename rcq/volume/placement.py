@@ -227,7 +227,7 @@ class _Probe:
     def _forward(self, points, tangent):
         p32 = np.asarray(points, dtype=np.float32)
         it = dr.zeros(mi.Interaction3f, len(p32))
-        it.p = mi.Point3f(p32[:, 0], p32[:, 1], p32[:, 2])
+        it.p = mi.Point3f(*(_aligned(p32[:, i]) for i in range(3)))
         v = self.vol.eval_1(it)
         dr.set_grad(self.tensor, tangent)
         # Keep the edges: with several channels the texture's storage is an AD node computed from the
@@ -238,6 +238,19 @@ class _Probe:
     def __call__(self, axis: int, points: np.ndarray):
         """(float32 points as float64, R_axis at them)."""
         return self._forward(points, self._ramp_for(axis))
+
+
+def _aligned(values: np.ndarray) -> np.ndarray:
+    """A contiguous float32 copy of ``values`` whose memory starts on a 64-byte boundary. Dr.Jit reads a NumPy
+    array in place and writes its alignment into the kernel (``align 1`` or ``align 64``), so points wherever
+    NumPy put them made a kernel differ from process to process, and from call to call: with the ramp's
+    arithmetic inside the lookups' kernels (:meth:`_Probe._ramp_for`) 3 of the probe's 6 kernels were
+    compiled again in every process (0.22-0.3 s of a loaded machine), the kernel cache on disk missed."""
+    buf = np.empty(values.size + 16, dtype=np.float32)
+    start = (-buf.ctypes.data % 64) // 4
+    out = buf[start:start + values.size]
+    out[:] = values
+    return out
 
 
 @contextmanager
