@@ -329,3 +329,35 @@ def test_placement_probe_kernels_are_the_same_on_every_call():
         finally:
             dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert calls[0] and calls[0] == calls[1] == calls[2]
+
+
+def test_grid_checks_share_one_min_max_pass(monkeypatch):
+    """User: the first frame of a big grid (and every step of a data fit, whose grid is rebound each
+    iteration): the checks of a new grid (finite values, float32 range, the lookup tolerance) each took the
+    data's min and max again, six passes over the grid (512^3: 0.69-0.75 s on a loaded 2-core machine), and
+    the grid's value_range() two more later. Now one (min, max) is taken and shared, and kept as the grid's
+    value_range (0.23-0.26 s). Checked: one extremes pass per new or rebound grid, the range kept is the data's,
+    and NaN / Inf / out-of-range data are still refused."""
+    from rcq.errors import SceneError
+    from rcq.volume import grid as G
+    from tests.conftest import grid_scene
+
+    calls = []
+    real = G._extremes
+    monkeypatch.setattr(G, "_extremes", lambda data: calls.append(data.shape) or real(data))
+    data = np.random.default_rng(2).uniform(0.1, 3.0, (12, 10, 14)).astype(np.float32)
+    scene = mi.load_dict(grid_scene(data))
+    (grid,) = G.find_grids(scene)
+    assert calls == [(12, 10, 14)]
+    assert grid._value_range == (float(data.min()), float(data.max())) == grid.value_range()
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    params[key] = mi.TensorXf(data[..., None] * 2)
+    params.update()
+    (rebound,) = G.find_grids(scene, previous=[grid])
+    assert calls == [(12, 10, 14)] * 2 and rebound.value_range() == (2 * float(data.min()), 2 * float(data.max()))
+    for bad, match in ((np.nan, "NaN/Inf"), (np.inf, "NaN/Inf"), (3e38, "float32 lookups hold")):
+        d = data.copy()
+        d[3, 4, 5] = bad
+        with pytest.raises(SceneError, match=match):
+            G.find_grids(mi.load_dict(grid_scene(d)))

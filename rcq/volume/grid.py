@@ -516,8 +516,9 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     if data.ndim != 4 or data.shape[3] != 1 or data.shape[:3] != old.data.shape:
         return None
     data = data[..., 0]
-    _check_finite(data)
-    _check_float32_range(data, _scale(params))
+    extremes = _extremes(data)
+    _check_finite(data, extremes)
+    _check_float32_range(data, _scale(params), extremes)
     old.lookup = old._rows = None  # free the old storage before the new one is made
     # the medium's constant albedo and phase function read again, as the scale (params.update() of each)
     albedo, albedo_rgb = _albedo(params, old.albedo)
@@ -527,6 +528,7 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
                 shape=old.shape, shapes=[old.shape], medium=med, phase_g=phase_g, phase_name=phase_name,
                 packed=old.packed)
     grid.signature, grid.checked_alone = old.signature, True
+    grid._value_range = extremes  # finite: checked
     del data
     grid.store(data_format, device=_device_values(tensor))
     return grid
@@ -575,11 +577,19 @@ def _albedo(params, default):
     return float(values[0]), rgb
 
 
-def _check_finite(data: np.ndarray) -> None:
+def _extremes(data: np.ndarray) -> tuple[float, float]:
+    """The data's (min, max) as floats ((0, 0) for no data; NaN where a value is NaN): one pass each, shared by
+    the checks of a new grid (each took its own two: six passes over the grid, 1.1 s at 512^3 on a loaded
+    2-core machine) and kept as its :meth:`Grid.value_range`."""
+    return (float(data.min()), float(data.max())) if data.size else (0.0, 0.0)
+
+
+def _check_finite(data: np.ndarray, extremes: tuple | None = None) -> None:
     # min and max hold a NaN where any value is NaN, and +-Inf where one is: two passes without a temporary
     # (np.isfinite of a 512^3 grid made a 128 MiB mask, 4 s of a loaded machine's 16 s set-up); the mask
     # only where something is not finite, to say where
-    if data.size == 0 or (np.isfinite(data.min()) and np.isfinite(data.max())):
+    lo, hi = extremes if extremes is not None else _extremes(data)
+    if data.size == 0 or (np.isfinite(lo) and np.isfinite(hi)):
         return
     bad = ~np.isfinite(data)
     if bad.any():
@@ -602,12 +612,13 @@ F32_HALF_MAX = float(np.finfo(np.float32).max) / 2
 F32_DATA_FLOOR = 2.0**-106
 
 
-def _check_float32_range(data: np.ndarray, scale: float) -> None:
+def _check_float32_range(data: np.ndarray, scale: float, extremes: tuple | None = None) -> None:
     """SceneError where the gridvolume's values, or its extinction ``scale * sigma_t``, lie beyond what
     float32 lookups hold without overflowing (:data:`F32_HALF_MAX`): Mitsuba's medium returns inf there;
     or where its largest magnitude lies below :data:`F32_DATA_FLOOR`, where Mitsuba's lookups lose it."""
     # the largest magnitude from the largest and the smallest value: np.abs would copy the grid (512 MiB at 512^3)
-    largest = max(float(data.max()), -float(data.min()), 0.0) if data.size else 0.0
+    lo, hi = extremes if extremes is not None else _extremes(data)
+    largest = max(hi, -lo, 0.0) if data.size else 0.0
     if 0.0 < largest < F32_DATA_FLOOR:
         raise SceneError(
             f"the 'sigma_t' grid's largest magnitude is {largest:g}, below the {F32_DATA_FLOOR:.2g} (2^-106) "
@@ -656,7 +667,8 @@ def _grid_of(shape, data_format: str) -> Grid:
         raise SceneError(f"the 'sigma_t' grid is empty (shape {tuple(data.shape)}): give mi.traverse's "
                          f"{key} a (Z, Y, X, 1) tensor with at least one voxel along each axis")
     data = data[..., 0]
-    _check_finite(data)
+    extremes = _extremes(data)
+    _check_finite(data, extremes)
     albedo, albedo_rgb = _albedo(params, None)
     scale = _scale(params)
     phase_name, phase_g = _phase(med, params)
@@ -673,16 +685,17 @@ def _grid_of(shape, data_format: str) -> Grid:
         phase_g=phase_g,
         phase_name=phase_name,
     )
+    grid._value_range = extremes  # finite: checked
     del data  # the grid holds it; store() may replace it by a view of the padded copy
     if not homogeneous:
-        _check_float32_range(grid.data, grid.scale)
+        _check_float32_range(grid.data, grid.scale, extremes)
         grid.checked_alone = _check_against_mitsuba(grid, med)
         grid.signature = _volume_signature(params)
     grid.store(data_format, device=device)
     return grid
 
 
-def _check_tolerance(data, scale: float, variant: str | None) -> float:
+def _check_tolerance(data, scale: float, variant: str | None, extremes: tuple | None = None) -> float:
     """How far Mitsuba's lookup may be from the float64 twin and still count as matching it: 2e-3 of the
     largest |value| (float32 arithmetic). On CUDA a gridvolume without ``accel="false"`` (Mitsuba's default
     is true) interpolates in the texture unit, whose weights have 8 fractional bits: up to 2^-8 of the
@@ -690,7 +703,7 @@ def _check_tolerance(data, scale: float, variant: str | None) -> float:
     data = np.asarray(data)
     # the largest |value| from the largest and the smallest value: np.abs made a copy of the grid (512 MiB at
     # 512^3, 9 s of a loaded machine's 16 s set-up)
-    lo, hi = (float(data.min()), float(data.max())) if data.size else (0.0, 0.0)
+    lo, hi = extremes if extremes is not None else _extremes(data)
     tol = 2e-3 * max(hi, -lo, 0.0) * abs(scale) + 1e-6
     if (variant or "").startswith("cuda_") and data.size:
         tol += 3 * 2.0 ** -8 * (hi - lo) * abs(scale)
@@ -707,7 +720,7 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> bo
     inside = rng.uniform(0.02, 0.98, size=(n, 3))
     outside = rng.uniform(-1.6, 2.6, size=(8 * n, 3))
     outside = outside[np.any((outside < -0.02) | (outside > 1.02), axis=1)][:2 * n]
-    tol = _check_tolerance(grid.data, grid.scale, mi.variant())
+    tol = _check_tolerance(grid.data, grid.scale, mi.variant(), grid.value_range())
 
     def mitsuba(u):
         world = (grid.to_world @ np.c_[u, np.ones(len(u))].T).T[:, :3]
