@@ -361,3 +361,27 @@ def test_grid_checks_share_one_min_max_pass(monkeypatch):
         d[3, 4, 5] = bad
         with pytest.raises(SceneError, match=match):
             G.find_grids(mi.load_dict(grid_scene(d)))
+
+
+def test_mitsuba_lookup_check_kernels_are_the_same_on_every_call():
+    """User: ``rcq render scan.nii.gz`` in a new process (warm ~/.drjit cache): the check of rcq's grid against
+    Mitsuba's lookups (189 points) passed float64 NumPy columns, read in place with their alignment written
+    into the kernel, so it was compiled again in 2 of 3 processes (43-69 ms of a loaded machine); its points are
+    now 64-byte aligned float32 copies: 0 of 4 processes compiled anything. Checked: five calls run the same
+    kernel hashes."""
+    from rcq.volume import grid as G
+    from tests.conftest import grid_scene
+
+    T = S().rotate([0, 0, 1], 20)
+    (grid,) = G.find_grids(mi.load_dict(grid_scene(np.random.default_rng(4).random((9, 11, 13)), to_world=T)))
+    calls = []
+    for _ in range(5):
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        try:
+            assert G._check_against_mitsuba(grid, grid.medium) in (True, False)
+            dr.sync_thread()
+            calls.append([k["hash"] for k in dr.kernel_history() if str(k.get("type")) == "KernelType.JIT"])
+        finally:
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert calls[0] and all(c == calls[0] for c in calls)
+    assert (grid.filter, grid.wrap) == ("trilinear", "clamp")

@@ -21,7 +21,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import SceneError
-from rcq.volume.placement import grid_to_local
+from rcq.volume.placement import _aligned, grid_to_local
 
 
 class HeldArray:
@@ -725,7 +725,9 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> bo
     def mitsuba(u):
         world = (grid.to_world @ np.c_[u, np.ones(len(u))].T).T[:, :3]
         mei = dr.zeros(mi.MediumInteraction3f, len(u))
-        mei.p = mi.Point3f(world[:, 0], world[:, 1], world[:, 2])
+        # float32 copies on 64-byte boundaries: Dr.Jit reads NumPy memory in place and writes its alignment
+        # into the kernel, which then differed from process to process (compiled again in 2 of 3 runs)
+        mei.p = mi.Point3f(*(_aligned(world[:, i]) for i in range(3)))
         _, _, sigma_t = medium.get_scattering_coefficients(mei)
         theirs = np.array(sigma_t)
         return theirs[0] if theirs.ndim == 2 else theirs
