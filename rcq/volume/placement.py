@@ -26,8 +26,8 @@ clamped (or wrapped, for ``wrap_mode`` repeat or mirror) outside. The
 weights along the other two axes sum to one, so :math:`R_a` depends on
 :math:`u_a` alone. Inside that slab :math:`R_a` is affine in :math:`p`: its
 slope is :math:`N_a` times row :math:`a` of ``to_local``. Each axis is found
-on its own, with one ramp tangent (4 bytes per voxel, built in Dr.Jit) and
-one batched lookup per step:
+on its own, with one ramp tangent (an unevaluated Dr.Jit expression: only
+the voxels the probes read are computed) and one batched lookup per step:
 
 1. probe the bounding box's centre (the image of :math:`u = (\tfrac12,
    \tfrac12, \tfrac12)` under any affine map: the box of a parallelepiped is
@@ -210,20 +210,24 @@ class _Probe:
 
     def _ramp_for(self, axis: int):
         if axis != self._axis:
-            self._ramp = None  # one ramp at a time (4 bytes per voxel): the old one, and the
+            self._ramp = None  # one ramp at a time: the old one, and the
             dr.clear_grad(self.tensor)  # data's gradient that still holds it, go first
             z, y, x, c = self.shape
             stride = (c, c * x, c * x * y)[axis]
             i = dr.arange(mi.UInt32, z * y * x * c)
+            # Left unevaluated: the lookup's forward derivative gathers the tangent at its corners, and Dr.Jit
+            # turns a gather from an expression of a counter into that expression of the gathered indices, so
+            # only the voxels a probe reads are computed (the same whole numbers, the same R bit for bit).
+            # Evaluated, each axis's ramp was a grid-sized array written in full: at 512^3 three 512 MiB
+            # first-touch writes, 5.7 of the 6.6 s of a first grid_to_local on a loaded 2-core machine.
             self._ramp = mi.TensorXf(mi.Float((i // stride) % self.shape[2 - axis]), self.shape)
-            dr.eval(self._ramp)
             self._axis = axis
         return self._ramp
 
     def _forward(self, points, tangent):
         p32 = np.asarray(points, dtype=np.float32)
         it = dr.zeros(mi.Interaction3f, len(p32))
-        it.p = mi.Point3f(p32[:, 0], p32[:, 1], p32[:, 2])
+        it.p = mi.Point3f(*(_aligned(p32[:, i]) for i in range(3)))
         v = self.vol.eval_1(it)
         dr.set_grad(self.tensor, tangent)
         # Keep the edges: with several channels the texture's storage is an AD node computed from the
@@ -234,6 +238,19 @@ class _Probe:
     def __call__(self, axis: int, points: np.ndarray):
         """(float32 points as float64, R_axis at them)."""
         return self._forward(points, self._ramp_for(axis))
+
+
+def _aligned(values: np.ndarray) -> np.ndarray:
+    """A contiguous float32 copy of ``values`` whose memory starts on a 64-byte boundary. Dr.Jit reads a NumPy
+    array in place and writes its alignment into the kernel (``align 1`` or ``align 64``), so points wherever
+    NumPy put them made a kernel differ from process to process, and from call to call: with the ramp's
+    arithmetic inside the lookups' kernels (:meth:`_Probe._ramp_for`) 3 of the probe's 6 kernels were
+    compiled again in every process (0.22-0.3 s of a loaded machine), the kernel cache on disk missed."""
+    buf = np.empty(values.size + 16, dtype=np.float32)
+    start = (-buf.ctypes.data % 64) // 4
+    out = buf[start:start + values.size]
+    out[:] = values
+    return out
 
 
 @contextmanager
