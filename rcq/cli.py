@@ -414,11 +414,22 @@ def cmd_render(args) -> int:
     path = _scene_file(args.scene)
     opts = _raycast(args, path)
     scene = load_scene_with(path, _defines(args.define))
+    integrator = scene.integrator()
+    if args.integrator == "raycast" and getattr(integrator, "renderer", None) is None:
+        # review61: a volpath scene (scatter.xml) had no way to be rendered by raycast: --raycast was refused
+        # ("this scene's integrator is MonteCarloIntegrator") and -D integrator=raycast failed on volpath's
+        # max_depth; now raycast (its defaults, --raycast on top) renders it, in place of the scene's own
+        import mitsuba as mi
+
+        _warn(f"--integrator raycast: rendering with raycast (its defaults and any --raycast options) in place of "
+              f"the scene's integrator, {_integrator_name(integrator)}, whose settings are not used")
+        integrator = mi.load_dict({"type": "raycast"})
     if opts:
-        renderer = getattr(scene.integrator(), "renderer", None)
+        renderer = getattr(integrator, "renderer", None)
         if renderer is None:
             raise OptionError(f"--raycast sets options of the raycast integrator; this scene's integrator is "
-                              f"{type(scene.integrator()).__name__}")
+                              f"{_integrator_name(integrator)}: add --integrator raycast to render it with raycast "
+                              "instead")
         renderer.set_options(**opts)
     index = args.sensor or 0
     if index >= len(scene.sensors()):
@@ -428,16 +439,16 @@ def cmd_render(args) -> int:
     sensor = scene.sensors()[index]
     if args.alpha and ext in (".jpg", ".jpeg"):  # refused before rendering, not after it (review58)
         raise OptionError(f"--alpha: an alpha channel needs a .png or .exr -o (JPEG has none; got {out!r})")
-    if args.alpha and "opacity" not in scene.integrator().aov_names():  # what _colour_and_opacity looks for
+    if args.alpha and "opacity" not in integrator.aov_names():  # what _colour_and_opacity looks for
         raise OptionError("--alpha: an alpha channel needs the opacity AOV (a fourth channel) in the image: set "
                           "raycast's opacity_aov=true (--raycast opacity_aov=true); a film's own alpha "
                           "(pixel_format rgba) is 1 wherever a ray was traced, not the volume's opacity")
     from rcq.scan.check import scene_warnings
 
-    for line in scene_warnings(scene):
+    for line in scene_warnings(scene, integrator):
         _warn(line)
     t0 = time.perf_counter()
-    img = render(scene, spp=args.spp, sensor=index)
+    img = render(scene, integrator=integrator, spp=args.spp, sensor=index)
     seconds = time.perf_counter() - t0
     h, w = img.shape[:2]
     if ext != ".exr":
@@ -473,6 +484,17 @@ def cmd_render(args) -> int:
         io.write_png(png, io.xyz_to_rgb(img) if xyz else img)
     print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")
     return 0
+
+
+def _integrator_name(integrator) -> str:
+    """An integrator as its XML says it (``volpath``, ``path``, ...: the first word of its description, e.g.
+    ``VolumetricSimplePathIntegrator[...]`` is volpath), else its class name."""
+    text = str(integrator).split("[", 1)[0].strip()
+    known = {"VolumetricSimplePathIntegrator": "volpath", "VolumetricPathIntegrator": "volpath",
+             "VolumetricMISPathIntegrator": "volpathmis", "PathIntegrator": "path", "DirectIntegrator": "direct",
+             "AOVIntegrator": "aov", "PRBIntegrator": "prb", "DepthIntegrator": "depth"}
+    name = known.get(text) or known.get(integrator.class_name())
+    return name or text or integrator.class_name()
 
 
 def _colour_and_opacity(sensor, img):
@@ -755,6 +777,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="XML scene: index of the sensor to render, in declaration order (default 0), as Mitsuba's -s")
     r.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
                    help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8 (see README)")
+    r.add_argument("--integrator", choices=("raycast",), default=None,
+                   help="XML scene: render with raycast in place of the scene's own integrator (e.g. volpath: its "
+                        "settings such as max_depth are not used; said in a line), its options from --raycast")
     r.add_argument("--alpha", action="store_true",
                    help="PNG with an alpha channel from the volume's opacity (an XML scene: with --raycast "
                         "opacity_aov=true; its .exr -o: the PNG beside it)")

@@ -209,13 +209,14 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
     return out
 
 
-def scene_warnings(scene) -> list[str]:
-    """:func:`tf_warnings` for a loaded scene rendered by ``raycast`` (empty for other integrators)."""
+def scene_warnings(scene, integrator=None) -> list[str]:
+    """:func:`tf_warnings` for a loaded scene rendered by ``raycast`` (the scene's integrator, or ``integrator``
+    in its place; empty for other integrators)."""
     import mitsuba as mi
 
     from rcq.volume.grid import volume_shapes
 
-    options = getattr(scene.integrator(), "options", None)
+    options = getattr(integrator if integrator is not None else scene.integrator(), "options", None)
     tf = getattr(options, "tf", None)
     shapes = volume_shapes(scene)
     if tf is None or len(shapes) != 1:
