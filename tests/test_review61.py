@@ -1,5 +1,9 @@
 """review61: the ``rcq`` command line as a user meets it with their own files and folders."""
 
+import os
+
+import pytest
+
 
 def test_render_a_volpath_scene_with_raycast(tmp_path, capsys):
     """``rcq render scatter -o x.exr --raycast samples_per_voxel=4`` (the bundled scatter.xml, whose
@@ -27,3 +31,35 @@ def test_render_a_volpath_scene_with_raycast(tmp_path, capsys):
     vp = read_exr(str(tmp_path / "vp.exr"))
     assert rc.mean() > 0.005, rc.mean()
     assert abs(rc.mean() - vp.mean()) < 0.1 * vp.mean(), (rc.mean(), vp.mean())
+
+
+class _Unreachable:
+    """distributed.Client as it fails on an address where no scheduler listens (after its 30 s timeout)."""
+
+    def __init__(self, address, *args, **kwargs):
+        raise OSError(f"Timed out trying to connect to {address} after 30 s")
+
+
+@pytest.mark.parametrize("command", ["sweep", "study"])
+def test_an_unreachable_scheduler_leaves_the_folder_as_it_was(tmp_path, capsys, monkeypatch, command):
+    """``rcq sweep iso --param samples_per_voxel=1,2 -D res=16 -o out --scheduler tcp://127.0.0.1:9`` (no
+    scheduler there) wrote ``out/sweep.json`` and then, after 30 s, said ``cannot reach the Dask scheduler at
+    tcp://127.0.0.1:9 (after 30 s: OSError)``; ``rcq study -o out --quick --scheduler ...`` left ``out/.sections/``.
+    Now the scheduler is reached (once, 0.03 s where it runs) before anything is written: no folder is made, a
+    folder that exists keeps what it held, and the error names ``--scheduler`` and why (Dask's own words)."""
+    import distributed
+
+    from rcq import cli
+
+    monkeypatch.setattr(distributed, "Client", _Unreachable)
+    fresh, held = tmp_path / "fresh", tmp_path / "held"
+    held.mkdir()
+    (held / "notes.txt").write_text("mine", encoding="utf-8")
+    for out in (fresh, held):
+        args = ["sweep", "iso", "--param", "samples_per_voxel=1,2", "-D", "res=8"] if command == "sweep" \
+            else ["study", "--quick"]
+        assert cli.main([*args, "-o", str(out), "--scheduler", "tcp://127.0.0.1:9", "-q"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("rcq: error: --scheduler tcp://127.0.0.1:9: cannot reach") and "Timed out" in err, err
+    assert not fresh.exists()
+    assert sorted(os.listdir(held)) == ["notes.txt"]

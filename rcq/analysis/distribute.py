@@ -348,5 +348,23 @@ def _connect(client_class, address: str):
     try:
         return client_class(address, timeout=30)
     except Exception as exc:
-        raise RcqError(f"cannot reach the Dask scheduler at {address} (after {time.perf_counter() - t0:.0f} s: "
-                       f"{type(exc).__name__})") from None
+        why = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise RcqError(f"--scheduler {address}: cannot reach the Dask scheduler there (after "
+                       f"{time.perf_counter() - t0:.0f} s: {type(exc).__name__}{': ' + why if why else ''}); "
+                       "check the address and port and that the scheduler runs, then run the command again"
+                       ) from None
+
+
+def reach(scheduler: str | None) -> None:
+    """Connect to ``--scheduler`` once and let go, before a command writes anything (review61: ``rcq sweep
+    --scheduler`` with an unreachable address wrote ``sweep.json`` into its folder, and ``rcq study`` made
+    ``.sections/``, 30 s before it failed). Nothing to do without one; a second connection costs a few tenths
+    of a second where it is reached."""
+    if not scheduler:
+        return
+    check_flags(None, scheduler)
+    from distributed import Client
+
+    client = _connect(Client, scheduler)
+    with contextlib.suppress(Exception):
+        client.close(timeout=10)

@@ -550,6 +550,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     from rcq.analysis.provenance import differences
 
     distribute.check_flags(workers, scheduler)
+    distribute.reach(scheduler)  # before .sections/ is made (review61)
     ckpt_dir = os.path.join(out_dir, ".sections")
     _claim_folder(out_dir, ckpt_dir)
     study = Study(out_dir, quick, progress)

@@ -606,6 +606,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         data = _data_digests(scene_path, params, defines, reference, progress)  # checked later (review31)
         stems = {config_name(dict(zip([n for n, _ in params], v, strict=True)))
                  for v in itertools.product(*(v for _, v in params))} | {"reference"}
+        distribute.reach(scheduler)  # before the folder is claimed: nothing written where it cannot be reached
         _claim_folder(out_dir, scene_path, fresh, _lock, progress, stems)
     except BaseException:
         if serial:

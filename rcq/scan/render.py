@@ -242,6 +242,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
         raise OptionError(f"--orbit writes a movie: the output must end in {' or '.join(MOVIE_EXTENSIONS)} "
                           f"(got {out!r})")
     distribute.check_flags(workers, scheduler)
+    distribute.reach(scheduler)  # before the frames' store and the movie are begun (review61)
     serial = workers is None and not scheduler
     if serial:  # (workers have memories of their own)
         check_render_memory(prep.scan)
