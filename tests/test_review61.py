@@ -63,3 +63,28 @@ def test_an_unreachable_scheduler_leaves_the_folder_as_it_was(tmp_path, capsys, 
         assert err.startswith("rcq: error: --scheduler tcp://127.0.0.1:9: cannot reach") and "Timed out" in err, err
     assert not fresh.exists()
     assert sorted(os.listdir(held)) == ["notes.txt"]
+
+
+def test_read_exr_reads_a_uint32_films_exr_as_the_values_it_stands_for(tmp_path):
+    """An EXR of a ``component_format="uint32"`` film (Mitsuba's ``film.write()``, ``rcq render`` since review59:
+    linear [0, 1] scaled to the integers) given to ``read_exr`` (``rcq fit``'s target, a sweep's kept image):
+    0.25, 0.5, 0.8 came back as 1.07e9, 2.15e9, 3.44e9, the raw integers. Now they come back as 0.25, 0.5, 0.8
+    (within 1e-7), 1.5 (saturated by Mitsuba) as 1; the alpha channel too. Float EXRs read as before."""
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+    from rcq.io.images import read_exr, read_exr_alpha, write_exr
+
+    rcq.set_variant("llvm_ad_rgb")
+    img = np.array([[[0.0, 0.25, 0.5, 1.0], [0.8, 1.0, 1.5, 0.25]]], np.float32)
+    path = str(tmp_path / "u.exr")
+    mi.Bitmap(img, mi.Bitmap.PixelFormat.RGBA).convert(component_format=mi.Struct.Type.UInt32,
+                                                       srgb_gamma=False).write(path)
+    back = read_exr(path)
+    assert back.dtype == np.float32 and back.shape == (1, 2, 4), (back.dtype, back.shape)
+    assert np.abs(back - np.minimum(img, 1.0)).max() < 1e-7, back
+    alpha, _ = read_exr_alpha(path)
+    assert np.abs(alpha - [[1.0, 0.25]]).max() < 1e-7, alpha
+    write_exr(str(tmp_path / "f.exr"), img)
+    assert np.array_equal(read_exr(str(tmp_path / "f.exr")), img)

@@ -390,10 +390,21 @@ def _check_written(tmp: str, path: str) -> None:
                       path) from None
 
 
+def _values(channel) -> np.ndarray:
+    """An EXR channel's pixels as float32; OpenEXR's UINT channels as Mitsuba's ``uint32`` film writes them
+    (:func:`write_exr`'s ``uint32``: linear [0, 1] scaled to the integers, 0 to 2^32 - 1), back in [0, 1]
+    (review61: read as the raw integers, 0.8 as 3.4e9: a fit's target, a sweep's image)."""
+    px = np.asarray(channel.pixels)
+    if px.dtype == np.uint32:
+        return (px / 4294967295.0).astype(np.float32)
+    return px.astype(np.float32)
+
+
 def read_exr(path: str) -> np.ndarray:
     """Read an EXR written by :func:`write_exr` (or Mitsuba) as float32 (H, W, C). An xyz film's EXR
     (channels X, Y, Z, as Mitsuba and ``rcq render`` write it) is read as linear sRGB R, G, B
-    (:func:`xyz_to_rgb`; its A, where it has one, by :func:`read_exr_alpha`), not as its Y alone."""
+    (:func:`xyz_to_rgb`; its A, where it has one, by :func:`read_exr_alpha`), not as its Y alone. UINT
+    channels (a ``uint32`` film's) are read as the [0, 1] values they stand for (:func:`_values`)."""
     import OpenEXR
 
     if not os.path.isfile(path):
@@ -405,16 +416,16 @@ def read_exr(path: str) -> np.ndarray:
                            "YCA encoding): rcq reads R, G, B or a grey Y; save it as RGB (e.g. exrmultipart, or "
                            "any EXR writer without the luminance/chroma option)")
         if {"X", "Y", "Z"} <= set(ch) and not {"R", "G", "B", "RGB", "RGBA"} & set(ch):
-            return xyz_to_rgb(np.stack([np.asarray(ch[c].pixels, np.float32) for c in "XYZ"], axis=-1))
+            return xyz_to_rgb(np.stack([_values(ch[c]) for c in "XYZ"], axis=-1))
         for name in ("RGBA", "RGB", "Y"):
             if name in ch:
-                px = np.asarray(ch[name].pixels, dtype=np.float32)
+                px = _values(ch[name])
                 return px[..., None] if px.ndim == 2 else px
         if {"R", "G", "B"} <= set(ch):
-            return np.stack([np.asarray(ch[c].pixels, dtype=np.float32) for c in "RGB"], axis=-1)
+            return np.stack([_values(ch[c]) for c in "RGB"], axis=-1)
         layer = _exr_layer(path, ch)
         if layer is not None:
-            return np.asarray(ch[layer].pixels, dtype=np.float32)
+            return _values(ch[layer])
         names = ", ".join(sorted(ch))
     raise RcqError(f"image file {path!r} has no Y/RGB/RGBA channels (its channels: {names})")
 
@@ -444,15 +455,15 @@ def read_exr_alpha(path: str):
         ch = f.channels()
         marked = str(f.header().get(OPACITY_ATTRIBUTE, "")) == "1"
         if "RGBA" in ch:
-            return np.asarray(ch["RGBA"].pixels, dtype=np.float32)[..., 3], marked
+            return _values(ch["RGBA"])[..., 3], marked
         if not ({"RGB", "Y"} & set(ch) or {"R", "G", "B"} <= set(ch)):  # the picture in a layer: its own A
             layer = _exr_layer(path, ch)
             if layer is not None:
-                px = np.asarray(ch[layer].pixels, dtype=np.float32)
+                px = _values(ch[layer])
                 return (px[..., 3] if px.shape[2] == 4 else None), marked
         for name in ("A", "YA"):
             if name in ch:
-                px = np.asarray(ch[name].pixels, dtype=np.float32)
+                px = _values(ch[name])
                 return (px if px.ndim == 2 else px[..., -1]), marked
     return None, marked
 
