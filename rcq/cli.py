@@ -355,17 +355,17 @@ def _render_scan(args) -> int:
     return 0
 
 
-def _asks_half(path: str) -> bool:
-    """Whether the scene's XML file gives a film ``component_format`` ``float16`` itself (a literal value; a
-    ``$name`` or an included file's is not seen, and the EXR is then float32)."""
-    import re
+def _asks_half(path: str, defines: dict) -> bool:
+    """Whether the scene's XML gives a film ``component_format`` ``float16`` itself: a literal value, a
+    ``$name`` filled by its ``<default>`` or by ``-D``, in the file or one it includes (review61: only a
+    literal in the file was seen, and ``value="$cf"`` with ``<default name="cf" value="float16"/>`` was
+    written float32)."""
+    from rcq.io.scene import film_values
 
     try:
-        with open(path, encoding="utf-8", errors="replace") as fh:
-            text = fh.read()
-    except OSError:
+        return any(v.strip().lower() == "float16" for v in film_values(path, defines, "component_format"))
+    except Exception:  # noqa: BLE001 - the scene loaded; a file rcq cannot follow is written float32, as before
         return False
-    return re.search(r"""name\s*=\s*["']component_format["']\s+value\s*=\s*["']float16["']""", text) is not None
 
 
 def cmd_render(args) -> int:
@@ -469,7 +469,7 @@ def cmd_render(args) -> int:
     # scene's file says so (hdrfilm's default is float16 too, but rcq's EXRs are measurements: a film that
     # does not say is written in float32, as before review52, whose half EXRs rounded 0.8 to 0.7998 in every
     # default film); uint32 as Mitsuba's integers over [0, 1] (it was float32, with a warning)
-    half = io.film_component_format(sensor.film()) == "float16" and _asks_half(path)
+    half = io.film_component_format(sensor.film()) == "float16" and _asks_half(path, _defines(args.define))
     uint32 = io.film_component_format(sensor.film()) == "uint32"
     # three channels are R, G, B only when the film names them so (a luminance_alpha film with the opacity
     # AOV gives Y, A, opacity: written by their names, not as R, G, B)

@@ -88,3 +88,44 @@ def test_read_exr_reads_a_uint32_films_exr_as_the_values_it_stands_for(tmp_path)
     assert np.abs(alpha - [[1.0, 0.25]]).max() < 1e-7, alpha
     write_exr(str(tmp_path / "f.exr"), img)
     assert np.array_equal(read_exr(str(tmp_path / "f.exr")), img)
+
+
+def _absorb_film(tmp_path, film_extra: str, included: bool = False) -> str:
+    """The bundled absorb.xml with ``film_extra`` in its film (its grid's path made absolute), a
+    ``<default name="cf" value="float16"/>``; ``included``: the film kept in ``film.xml``, ``<include>``d."""
+    import re
+
+    import rcq.scenes
+
+    src = rcq.scenes.path("absorb.xml")
+    text = open(src, encoding="utf-8").read()
+    vol = os.path.join(os.path.dirname(src), "data", "absorb.vol")
+    text = text.replace('value="data/absorb.vol"', f'value="{vol}"')
+    text = text.replace('<scene version="3.0.0">', '<scene version="3.0.0">\n    <default name="cf" value="float16"/>')
+    film = re.search(r'<film type="hdrfilm">.*?</film>', text, re.S).group(0)
+    mine = film.replace('<rfilter type="box"/>', '<rfilter type="box"/>' + film_extra)
+    if included:
+        (tmp_path / "film.xml").write_text(f'<scene version="3.0.0">\n{mine}\n</scene>\n', encoding="utf-8")
+        mine = '<include filename="film.xml"/>'
+    path = tmp_path / ("b.xml" if included else "a.xml")
+    path.write_text(text.replace(film, mine), encoding="utf-8")
+    return str(path)
+
+
+@pytest.mark.parametrize("case", ["default", "-D", "include"])
+def test_a_float16_film_through_a_default_or_an_include_is_written_in_half(tmp_path, case):
+    """A film whose ``component_format`` is ``value="$cf"`` with ``<default name="cf" value="float16"/>``, or
+    ``float16`` in an ``<include>``d ``film.xml``: ``rcq render s.xml -o x.exr`` wrote float32 channels (the
+    rule read the scene file for a literal ``float16``), where Mitsuba writes half. Now both are written in
+    float16, and ``-D cf=float32`` gives float32 (8x8 absorb.xml)."""
+    import OpenEXR
+
+    from rcq import cli
+
+    path = _absorb_film(tmp_path, '<string name="component_format" value="$cf"/>' if case != "include" else
+                        '<string name="component_format" value="float16"/>', included=case == "include")
+    out = tmp_path / "x.exr"
+    extra = ["-D", "cf=float32"] if case == "-D" else []
+    assert cli.main(["render", path, "-o", str(out), "-D", "res=8", *extra, "-q"]) == 0
+    dtypes = {k: v.pixels.dtype.name for k, v in OpenEXR.File(str(out)).channels().items()}
+    assert dtypes == {"RGB": "float32" if case == "-D" else "float16"}, dtypes

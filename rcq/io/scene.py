@@ -193,6 +193,29 @@ def _named_files(root, values: dict, folders: list[str], out: list[str], seen: s
             _named_files(inner, inner_values, [folders[0]] + ([here] if here != folders[0] else []), out, seen)
 
 
+def film_values(path: str, defaults: dict, name: str) -> list[str]:
+    """The values the scene's films (its XML and the XMLs it includes) give the property ``name`` (e.g.
+    ``component_format``), ``$name`` filled from the ``<default>``s and ``defaults`` (``-D``), as Mitsuba
+    fills them; a film that does not give it adds nothing."""
+    import re
+
+    root = _root(path)
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in defaults.items()})
+    out = []
+    roots = [(root, values)]
+    for f in scene_files(path, defaults):
+        inner = _parsed(f) if f.lower().endswith(".xml") and os.path.isfile(f) else None
+        if inner is not None:  # an included file's own defaults, the scene's (and -D) before them
+            roots.append((inner, {**{d.get("name"): d.get("value") for d in inner.iter("default")}, **values}))
+    for r, vals in roots:
+        for film in r.iter("film"):
+            for el in film:
+                if el.get("name") == name and el.get("value") is not None:
+                    out.append(re.sub(r"\$(\w+)", lambda m, v=vals: v.get(m.group(1), m.group(0)), el.get("value")))
+    return out
+
+
 def accelerated_gridvolumes(path: str, defaults: dict) -> int:
     """How many gridvolumes of the scene (its XML and the XMLs it includes) leave ``accel`` at
     Mitsuba's default, true, or set it true: on CUDA those interpolate in the texture unit (8-bit weights)."""
