@@ -129,3 +129,54 @@ def test_a_float16_film_through_a_default_or_an_include_is_written_in_half(tmp_p
     assert cli.main(["render", path, "-o", str(out), "-D", "res=8", *extra, "-q"]) == 0
     dtypes = {k: v.pixels.dtype.name for k, v in OpenEXR.File(str(out)).channels().items()}
     assert dtypes == {"RGB": "float32" if case == "-D" else "float16"}, dtypes
+
+
+def test_a_sweeps_relative_tf_file_is_found_by_workers_in_another_working_folder(tmp_path, monkeypatch):
+    """``cd ~/tfs && rcq sweep ../scenes/selfocc.xml --param tf=a.json,b.json -o out --scheduler tcp://...`` where
+    the cluster's workers run in another working folder (measured with ``dask worker`` started in ``/``): the
+    serial check found ``a.json`` in the working folder, then the first task failed the sweep with ``rcq:
+    error: transfer-function file 'tf' = 'a.json' does not exist`` (``out/sweep.json`` written). Now the tasks
+    name the file by its absolute path and the images equal the serial sweep's (their keys, which hold the
+    TF's content, too). (The worker is this process, each task run from another folder, as in review31.)"""
+    import contextlib
+    import json
+
+    import numpy as np
+
+    import rcq.scenes
+    from rcq.analysis import distribute
+    from rcq.analysis.sweep import run_sweep
+    from rcq.io.images import read_exr
+    from rcq.optics.transfer import LinearTF
+
+    tfs, elsewhere = tmp_path / "tfs", tmp_path / "elsewhere"
+    tfs.mkdir()
+    elsewhere.mkdir()
+    for name, colour in (("a.json", [1, 0.5, 0.2]), ("b.json", [0.2, 0.5, 1])):
+        tf = LinearTF([[0, 0, 0, 0, 0], [1, *colour, 0.5]])
+        (tfs / name).write_text(json.dumps(tf.to_json()), encoding="utf-8")
+
+    class Elsewhere:  # a cluster whose worker runs each task in its own working folder
+        def run(self, fn, specs, starting=None):
+            for i, spec in enumerate(specs):
+                here = os.getcwd()
+                os.chdir(elsewhere)
+                try:
+                    distribute.STATE["setup"] = {"variant": None}
+                    result = fn(spec)
+                finally:
+                    distribute.STATE["setup"] = None
+                    os.chdir(here)
+                yield i, result
+
+    monkeypatch.chdir(tfs)
+    kw = dict(defines={"res": "8"}, spp=1, progress=lambda line: None)
+    params = [("tf", ["a.json", "b.json"])]
+    serial = run_sweep(rcq.scenes.path("selfocc.xml"), params, "serial", **kw)
+    monkeypatch.setattr(distribute, "executor", lambda *a, **k: contextlib.nullcontext(Elsewhere()))
+    spread = run_sweep(rcq.scenes.path("selfocc.xml"), params, "spread", **kw, workers=1)
+    assert [r["kept"] for r in spread.records] == [False, False]
+    for a, b in zip(serial.records, spread.records, strict=True):
+        assert a["key"] == b["key"]
+        assert np.array_equal(read_exr(f"serial/{a['name']}.exr"), read_exr(f"spread/{b['name']}.exr"))
+    assert not np.array_equal(read_exr("spread/tf-a.json.exr"), read_exr("spread/tf-b.json.exr"))

@@ -206,6 +206,20 @@ class Dask:
                     f.cancel()
 
 
+def portable(opts: dict | None) -> dict | None:
+    """Raycast options as a worker can resolve them: a ``tf`` naming a ``.json`` file by a path relative to this
+    process's working folder (where Mitsuba's file resolver finds it here) made absolute, since a worker's
+    working folder is another (review61: ``rcq sweep ... --param tf=mine.json --scheduler ...`` failed with
+    ``transfer-function file 'tf' = 'mine.json' does not exist``, run from the folder holding it, after the
+    serial check had found it). The key of a render holds the TF's content, not its path: the same either way."""
+    if not opts:
+        return opts
+    tf = opts.get("tf")
+    if isinstance(tf, str) and tf.lower().endswith(".json") and not os.path.isabs(tf) and os.path.isfile(tf):
+        return {**opts, "tf": os.path.abspath(tf)}
+    return opts
+
+
 def _lost(address, done: int, total: int) -> RcqError:
     return RcqError(f"lost the Dask scheduler at {address} after {done} of {total} tasks; what finished is "
                     "stored: run the command again to resume")

@@ -621,7 +621,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     def spec(config: dict, old_key=None) -> dict:
         scene_defs, opts = _split(config, defines)
         # the scene by its absolute path: a worker's working folder is not the command's (review31)
-        return {"scene": os.path.abspath(scene_path), "sha256": sha, "scene_defs": scene_defs, "opts": opts, "spp": spp,
+        return {"scene": os.path.abspath(scene_path), "sha256": sha, "scene_defs": scene_defs,
+                "opts": distribute.portable(opts), "spp": spp,
                 "seed": seed, "old_key": old_key}
 
     configs = [dict(zip(names, values, strict=True)) for values in combos]

@@ -294,7 +294,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             with ex as cluster:
                 if not serial:
                     specs = [{"xml": xml, "sha256": file_digest(xml), "look": looks[k], "spp": s.spp,
-                              "raycast": raycast} for k in todo]
+                              "raycast": distribute.portable(raycast)} for k in todo]
                     results = ((todo[i], r) for i, r in cluster.run(orbit_frame, specs))
                 done(None, None)  # the kept frames before the first to render
                 for k, (frame, took) in results:
