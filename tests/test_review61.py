@@ -180,3 +180,28 @@ def test_a_sweeps_relative_tf_file_is_found_by_workers_in_another_working_folder
         assert a["key"] == b["key"]
         assert np.array_equal(read_exr(f"serial/{a['name']}.exr"), read_exr(f"spread/{b['name']}.exr"))
     assert not np.array_equal(read_exr("spread/tf-a.json.exr"), read_exr("spread/tf-b.json.exr"))
+
+
+def test_a_linked_scene_whose_grid_is_beside_the_linked_file_says_so(tmp_path, capsys):
+    """``ln -s ~/scenes/iso.xml here/iso.xml && rcq render here/iso.xml -o x.png``: the scene's ``data/iso.vol``
+    is found from the link's folder, as Mitsuba finds it (its own ``mi.load_file`` fails alike), and rcq said
+    ``volume file 'here/data/iso.vol' does not exist`` of a file the user sees beside ``~/scenes/iso.xml``.
+    Now the error says the scene is a link, where the grid is, and what to give instead; the real file
+    renders."""
+    import shutil
+
+    import rcq.scenes
+    from rcq import cli
+
+    src = rcq.scenes.path("iso.xml")
+    scenes, here = tmp_path / "scenes", tmp_path / "here"
+    (scenes / "data").mkdir(parents=True)
+    here.mkdir()
+    shutil.copy(src, scenes / "iso.xml")
+    shutil.copy(os.path.join(os.path.dirname(src), "data", "iso.vol"), scenes / "data" / "iso.vol")
+    os.symlink(scenes / "iso.xml", here / "iso.xml")
+    assert cli.main(["render", str(here / "iso.xml"), "-o", str(tmp_path / "x.png"), "-D", "res=8", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "is a symbolic link to" in err and str(scenes / "iso.xml") in err and "'data'" in err, err
+    rc = cli.main(["render", str(scenes / "iso.xml"), "-o", str(tmp_path / "x.png"), "-D", "res=8", "-q"])
+    assert rc == 0, capsys.readouterr().err

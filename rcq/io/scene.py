@@ -267,6 +267,7 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     vols = volume_files(path, defines)
     vols += [f for f in scene_files(path, defines) if f.endswith(".vol") and f not in vols and os.path.isfile(f)]
     for vol in vols:  # the scene's grids and those of its included files
+        _through_link(path, vol)
         check_vol(vol)
     text = None
     if size is not None:
@@ -296,6 +297,25 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
             raise
         raise ours from exc
     return scene  # its film and sample count are checked by render (a --spp may replace a sample count of 0)
+
+
+def _through_link(path: str, vol: str) -> None:
+    """Refuse, saying why, a grid that is missing because the scene file is a symbolic link: its relative file
+    names resolve against the link's folder, as Mitsuba's do, not the folder of the file it points to (review61:
+    ``ln -s ~/scenes/iso.xml . && rcq render iso.xml ...`` said ``volume file './data/iso.vol' does not
+    exist``, of a file the user sees beside ``~/scenes/iso.xml``)."""
+    if os.path.exists(vol) or not os.path.islink(path):
+        return
+    here = os.path.dirname(os.path.abspath(path))
+    real = os.path.realpath(path)
+    rel = os.path.relpath(vol, here)
+    there = os.path.join(os.path.dirname(real), rel)
+    if not rel.startswith(os.pardir) and os.path.isfile(there):
+        link = f"folder {rel.split(os.sep)[0]!r}" if os.sep in rel else repr(rel)
+        raise SceneError(f"volume file {vol!r} does not exist: {path!r} is a symbolic link to {real!r}, and a "
+                         "scene's relative file names are found from the folder it is read from (as Mitsuba finds "
+                         f"them), not the linked file's, where {rel!r} is; give {real!r} itself, or put a link to "
+                         f"its {link} beside the link too")
 
 
 @contextlib.contextmanager
