@@ -205,3 +205,36 @@ def test_a_linked_scene_whose_grid_is_beside_the_linked_file_says_so(tmp_path, c
     assert "is a symbolic link to" in err and str(scenes / "iso.xml") in err and "'data'" in err, err
     rc = cli.main(["render", str(scenes / "iso.xml"), "-o", str(tmp_path / "x.png"), "-D", "res=8", "-q"])
     assert rc == 0, capsys.readouterr().err
+
+
+def test_a_grid_named_by_D_relative_to_the_working_folder_is_found_as_mitsuba_finds_it(tmp_path, monkeypatch, capsys):
+    """A user's scene with ``<string name="filename" value="$vol"/>`` (default ``data/iso.vol``), run from their
+    working folder holding ``mine.vol``: ``rcq render ../scenes/iso.xml -D vol=mine.vol -o a.png`` said ``volume
+    file '.../scenes/mine.vol' does not exist`` (exit 2), where Mitsuba's ``mi.load_file`` loads it (its file
+    resolver looks in the working folder after the scene's). Now it renders, the same image as with the file's
+    absolute path (8x8); a name found in neither place is refused as before."""
+    import shutil
+
+    import imageio.v3 as iio
+    import numpy as np
+
+    import rcq.scenes
+    from rcq import cli
+
+    src = rcq.scenes.path("iso.xml")
+    scenes, work = tmp_path / "scenes", tmp_path / "work"
+    scenes.mkdir()
+    work.mkdir()
+    text = open(src, encoding="utf-8").read().replace('value="data/iso.vol"', 'value="$vol"').replace(
+        '<scene version="3.0.0">', '<scene version="3.0.0">\n    <default name="vol" value="data/iso.vol"/>')
+    assert "$vol" in text
+    (scenes / "iso.xml").write_text(text, encoding="utf-8")
+    shutil.copy(rcq.scenes.path("data/selfocc.vol"), work / "mine.vol")
+    monkeypatch.chdir(work)
+    args = ["render", "../scenes/iso.xml", "-D", "res=8", "-q"]
+    assert cli.main([*args, "-D", "vol=mine.vol", "-o", "a.png"]) == 0, capsys.readouterr().err
+    assert cli.main([*args, "-D", f"vol={work / 'mine.vol'}", "-o", "b.png"]) == 0
+    a, b = iio.imread("a.png"), iio.imread("b.png")
+    assert np.array_equal(a, b) and a.std() > 0
+    assert cli.main([*args, "-D", "vol=nope.vol", "-o", "c.png"]) == 2
+    assert "nope.vol' does not exist" in capsys.readouterr().err

@@ -86,6 +86,7 @@ def volume_files(path: str, defaults: dict) -> list[str]:
             if s.get("name") == "filename":
                 name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), s.get("value", ""))
                 full = name if os.path.isabs(name) else os.path.join(os.path.dirname(os.path.abspath(path)), name)
+                full = _or_working_folder(full, name)
                 if full.endswith(".vol"):
                     out.append(full)
     return out
@@ -111,6 +112,16 @@ def _root(path: str):
                 ".mha, ...): resample it to an image (ParaView's Resample To Image) and save it as .vti")
         raise SceneError(f"scene file {path!r} is VTK XML data of type {kind!r}, not a Mitsuba scene: {todo}")
     return root
+
+
+def _or_working_folder(full: str, name: str) -> str:
+    """``full`` (a relative file ``name`` of the scene, resolved against its folder), or, where nothing is
+    there but ``name`` is a file of the working folder, that file: Mitsuba's file resolver looks there after
+    the scene's folder (review61: ``rcq render ../scenes/iso.xml -D vol=mine.vol``, ``mine.vol`` in the
+    working folder, was refused, ``volume file '../scenes/mine.vol' does not exist``, and Mitsuba loads it)."""
+    if os.path.isabs(name) or os.path.exists(full) or not os.path.isfile(name):
+        return full
+    return os.path.abspath(name)
 
 
 def scene_defaults(path: str) -> dict:
@@ -177,7 +188,7 @@ def _named_files(root, values: dict, folders: list[str], out: list[str], seen: s
             continue
         name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
         candidates = [name] if os.path.isabs(name) else [os.path.join(f, name) for f in folders]
-        found = [c for c in candidates if os.path.isfile(c)] or candidates[:1]
+        found = [c for c in candidates if os.path.isfile(c)] or [_or_working_folder(candidates[0], name)]
         for full in found:
             if full not in out:
                 out.append(full)
