@@ -173,7 +173,18 @@ def scene_files(path: str, defaults: dict) -> list[str]:
     return out
 
 
-def _named_files(root, values: dict, folders: list[str], out: list[str], seen: set) -> None:
+def working_folder_files(path: str, defaults: dict) -> list[str]:
+    """The scene's relative file names (``$name`` filled) found in the working folder alone, not beside the
+    scene (:func:`_or_working_folder`): a Dask worker in another working folder would not find them."""
+    root = _root(path)
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in defaults.items()})
+    out: list[str] = []
+    _named_files(root, values, [os.path.dirname(os.path.abspath(path))], [], {os.path.abspath(path)}, out)
+    return out
+
+
+def _named_files(root, values: dict, folders: list[str], out: list[str], seen: set, fallbacks=None) -> None:
     import re
     import xml.etree.ElementTree as ET
 
@@ -189,6 +200,8 @@ def _named_files(root, values: dict, folders: list[str], out: list[str], seen: s
         name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
         candidates = [name] if os.path.isabs(name) else [os.path.join(f, name) for f in folders]
         found = [c for c in candidates if os.path.isfile(c)] or [_or_working_folder(candidates[0], name)]
+        if fallbacks is not None and found[0] != candidates[0] and not any(os.path.isfile(c) for c in candidates):
+            fallbacks.append(name)
         for full in found:
             if full not in out:
                 out.append(full)
@@ -201,7 +214,8 @@ def _named_files(root, values: dict, folders: list[str], out: list[str], seen: s
             inner_values = {d.get("name"): d.get("value") for d in inner.iter("default")}
             inner_values.update(values)
             here = os.path.dirname(os.path.abspath(found[0]))
-            _named_files(inner, inner_values, [folders[0]] + ([here] if here != folders[0] else []), out, seen)
+            _named_files(inner, inner_values, [folders[0]] + ([here] if here != folders[0] else []), out, seen,
+                         fallbacks)
 
 
 def film_values(path: str, defaults: dict, name: str) -> list[str]:
