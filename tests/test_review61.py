@@ -246,3 +246,16 @@ def test_a_grid_named_by_D_relative_to_the_working_folder_is_found_as_mitsuba_fi
     err = capsys.readouterr().err
     assert "'mine.vol' is found in the working folder" in err and str(work / "mine.vol") in err, err
     assert not os.path.exists("sw")
+
+
+def test_D_integrator_raycast_on_a_volpath_scene_points_to_the_flag(tmp_path, capsys):
+    """``rcq render scatter -D integrator=raycast`` (the scene's volpath block keeps its ``max_depth``) said
+    ``remove it from the raycast integrator`` only; the user's scene need not change: now the line names
+    ``rcq render --integrator raycast`` too."""
+    import rcq.scenes
+    from rcq import cli
+
+    path = rcq.scenes.path("scatter.xml")
+    assert cli.main(["render", path, "-D", "integrator=raycast", "-D", "res=8", "-o", str(tmp_path / "x.exr")]) == 2
+    err = capsys.readouterr().err
+    assert "'max_depth'" in err and "rcq render --integrator raycast" in err, err
