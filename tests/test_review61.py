@@ -212,9 +212,10 @@ def test_a_grid_named_by_D_relative_to_the_working_folder_is_found_as_mitsuba_fi
     working folder holding ``mine.vol``: ``rcq render ../scenes/iso.xml -D vol=mine.vol -o a.png`` said ``volume
     file '.../scenes/mine.vol' does not exist`` (exit 2), where Mitsuba's ``mi.load_file`` loads it (its file
     resolver looks in the working folder after the scene's). Now it renders, the same image as with the file's
-    absolute path (8x8); a name found in neither place is refused as before; a sweep on Dask (``--workers``,
-    ``--scheduler``), whose workers run in other folders (with ``dask worker`` started in ``/`` the first
-    task failed the sweep), is refused before it writes anything, the absolute path named."""
+    absolute path (8x8); a name found in neither place is refused as before; a sweep on a running cluster
+    (``--scheduler``), whose workers run in other folders (with ``dask worker`` started in ``/`` the first
+    task failed the sweep), is refused before it writes anything, the absolute path named (a local
+    ``--workers`` cluster starts in this folder and finds it)."""
     import shutil
 
     import imageio.v3 as iio
@@ -240,9 +241,9 @@ def test_a_grid_named_by_D_relative_to_the_working_folder_is_found_as_mitsuba_fi
     assert np.array_equal(a, b) and a.std() > 0
     assert cli.main([*args, "-D", "vol=nope.vol", "-o", "c.png"]) == 2
     assert "nope.vol' does not exist" in capsys.readouterr().err
-    # on Dask the workers run in folders of their own: refused before anything is written (or a cluster started)
+    # a running cluster's workers run in folders of their own: refused before anything is written or connected
     assert cli.main(["sweep", "../scenes/iso.xml", "--param", "samples_per_voxel=1,2", "-D", "res=8", "-D",
-                     "vol=mine.vol", "-o", "sw", "--workers", "1", "-q"]) == 2
+                     "vol=mine.vol", "-o", "sw", "--scheduler", "tcp://127.0.0.1:9", "-q"]) == 2
     err = capsys.readouterr().err
     assert "'mine.vol' is found in the working folder" in err and str(work / "mine.vol") in err, err
     assert not os.path.exists("sw")

@@ -135,9 +135,9 @@ def _not_raycast(opts, scene) -> OptionError:
 
 
 def _found_here_only(scene_path: str, params, defines: dict) -> None:
-    """Refuse, for a sweep on Dask, a scene file named relative to the working folder only (``-D vol=mine.vol``,
-    found there as Mitsuba finds it, not beside the scene): the workers run in folders of their own and would
-    not find it (review61: the first task failed the sweep after its folder was claimed)."""
+    """Refuse, for a sweep on a running Dask cluster, a scene file named relative to the working folder only
+    (``-D vol=mine.vol``, found there as Mitsuba finds it, not beside the scene): the workers run in folders of
+    their own and would not find it (review61: the first task failed the sweep after its folder was claimed)."""
     from rcq.io.scene import working_folder_files
 
     names = [n for n, _ in params]
@@ -145,8 +145,8 @@ def _found_here_only(scene_path: str, params, defines: dict) -> None:
         here = working_folder_files(scene_path, _split(dict(zip(names, values, strict=True)), defines)[0])
         if here:
             raise OptionError(f"sweep: {here[0]!r} is found in the working folder, not beside the scene "
-                              f"{os.path.basename(scene_path)!r}; Dask workers run in folders of their own and would "
-                              f"not find it: give its absolute path ({os.path.abspath(here[0])})")
+                              f"{os.path.basename(scene_path)!r}; the --scheduler's workers run in folders of their "
+                              f"own and would not find it: give its absolute path ({os.path.abspath(here[0])})")
 
 
 def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = None):
@@ -621,7 +621,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         data = _data_digests(scene_path, params, defines, reference, progress)  # checked later (review31)
         stems = {config_name(dict(zip([n for n, _ in params], v, strict=True)))
                  for v in itertools.product(*(v for _, v in params))} | {"reference"}
-        if not serial:
+        if scheduler:  # (a local cluster's workers start in this working folder)
             _found_here_only(scene_path, params, defines)
         distribute.reach(scheduler)  # before the folder is claimed: nothing written where it cannot be reached
         _claim_folder(out_dir, scene_path, fresh, _lock, progress, stems)
