@@ -377,8 +377,9 @@ def cmd_render(args) -> int:
     out = args.output
     if (args.workers or args.scheduler) and not args.orbit:
         raise OptionError("--workers and --scheduler apply to a turntable (--orbit N): one image is one task")
-    if os.path.isdir(out):
-        raise OptionError(f"-o names a folder ({out!r}); give a file name (.exr, .png, .jpg)")
+    if os.path.isdir(out):  # a turntable's (review61: it was offered .exr, .png, .jpg)
+        raise OptionError(f"-o names a folder ({out!r}); give a file name "
+                          + ("(.mp4 or .gif)" if args.orbit else "(.exr, .png, .jpg)"))
     io.refuse_file_above(out)  # before rendering, not after it
     if is_scan(args.scene) and not _bundled_name(args.scene):
         if args.sensor is not None:

@@ -260,3 +260,22 @@ def test_D_integrator_raycast_on_a_volpath_scene_points_to_the_flag(tmp_path, ca
     assert cli.main(["render", path, "-D", "integrator=raycast", "-D", "res=8", "-o", str(tmp_path / "x.exr")]) == 2
     err = capsys.readouterr().err
     assert "'max_depth'" in err and "rcq render --integrator raycast" in err, err
+
+
+def test_a_folder_given_as_a_turntable_or_a_fit_target_is_named_a_folder(tmp_path, capsys):
+    """``rcq render scan.npy --orbit 2 -o f.gif`` where ``f.gif`` is a folder said ``give a file name (.exr,
+    .png, .jpg)``, none of which a turntable writes; ``rcq fit demo f.gif -o out`` said ``target image 'f.gif'
+    does not exist`` of a folder the user sees. Now: ``(.mp4 or .gif)``, and ``is a folder``."""
+    import numpy as np
+
+    from rcq import cli
+
+    (tmp_path / "f.gif").mkdir()
+    np.save(tmp_path / "v.npy", np.ones((4, 4, 4), np.float32))
+    assert cli.main(["render", str(tmp_path / "v.npy"), "--orbit", "2", "-o", str(tmp_path / "f.gif")]) == 2
+    err = capsys.readouterr().err
+    assert "-o names a folder" in err and "(.mp4 or .gif)" in err, err
+    assert cli.main(["fit", "demo", str(tmp_path / "f.gif"), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "f.gif' is a folder" in err, err
+    assert not (tmp_path / "out").exists()

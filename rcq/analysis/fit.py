@@ -128,6 +128,8 @@ def read_targets(paths, sensors, black_background: bool = False) -> list[np.ndar
                           "sensor of the scene, in the scene's order, or the camera poses with --poses")
     out = []
     for p, s in zip(paths, sensors, strict=True):
+        if os.path.isdir(p):  # review61: "does not exist" of a folder the user sees
+            raise OptionError(f"fit: target image {p!r} is a folder; give an image file (.exr, .png or .jpg)")
         if not os.path.isfile(p):
             raise OptionError(f"fit: target image {p!r} does not exist")
         ext = os.path.splitext(p)[1].lower()
