@@ -355,17 +355,17 @@ def _render_scan(args) -> int:
     return 0
 
 
-def _asks_half(path: str) -> bool:
-    """Whether the scene's XML file gives a film ``component_format`` ``float16`` itself (a literal value; a
-    ``$name`` or an included file's is not seen, and the EXR is then float32)."""
-    import re
+def _asks_half(path: str, defines: dict) -> bool:
+    """Whether the scene's XML gives a film ``component_format`` ``float16`` itself: a literal value, a
+    ``$name`` filled by its ``<default>`` or by ``-D``, in the file or one it includes (review61: only a
+    literal in the file was seen, and ``value="$cf"`` with ``<default name="cf" value="float16"/>`` was
+    written float32)."""
+    from rcq.io.scene import film_values
 
     try:
-        with open(path, encoding="utf-8", errors="replace") as fh:
-            text = fh.read()
-    except OSError:
+        return any(v.strip().lower() == "float16" for v in film_values(path, defines, "component_format"))
+    except Exception:  # noqa: BLE001 - the scene loaded; a file rcq cannot follow is written float32, as before
         return False
-    return re.search(r"""name\s*=\s*["']component_format["']\s+value\s*=\s*["']float16["']""", text) is not None
 
 
 def cmd_render(args) -> int:
@@ -377,8 +377,9 @@ def cmd_render(args) -> int:
     out = args.output
     if (args.workers or args.scheduler) and not args.orbit:
         raise OptionError("--workers and --scheduler apply to a turntable (--orbit N): one image is one task")
-    if os.path.isdir(out):
-        raise OptionError(f"-o names a folder ({out!r}); give a file name (.exr, .png, .jpg)")
+    if os.path.isdir(out):  # a turntable's (review61: it was offered .exr, .png, .jpg)
+        raise OptionError(f"-o names a folder ({out!r}); give a file name "
+                          + ("(.mp4 or .gif)" if args.orbit else "(.exr, .png, .jpg)"))
     io.refuse_file_above(out)  # before rendering, not after it
     if is_scan(args.scene) and not _bundled_name(args.scene):
         if args.sensor is not None:
@@ -414,11 +415,22 @@ def cmd_render(args) -> int:
     path = _scene_file(args.scene)
     opts = _raycast(args, path)
     scene = load_scene_with(path, _defines(args.define))
+    integrator = scene.integrator()
+    if args.integrator == "raycast" and getattr(integrator, "renderer", None) is None:
+        # review61: a volpath scene (scatter.xml) had no way to be rendered by raycast: --raycast was refused
+        # ("this scene's integrator is MonteCarloIntegrator") and -D integrator=raycast failed on volpath's
+        # max_depth; now raycast (its defaults, --raycast on top) renders it, in place of the scene's own
+        import mitsuba as mi
+
+        _warn(f"--integrator raycast: rendering with raycast (its defaults and any --raycast options) in place of "
+              f"the scene's integrator, {_integrator_name(integrator)}, whose settings are not used")
+        integrator = mi.load_dict({"type": "raycast"})
     if opts:
-        renderer = getattr(scene.integrator(), "renderer", None)
+        renderer = getattr(integrator, "renderer", None)
         if renderer is None:
             raise OptionError(f"--raycast sets options of the raycast integrator; this scene's integrator is "
-                              f"{type(scene.integrator()).__name__}")
+                              f"{_integrator_name(integrator)}: add --integrator raycast to render it with raycast "
+                              "instead")
         renderer.set_options(**opts)
     index = args.sensor or 0
     if index >= len(scene.sensors()):
@@ -428,16 +440,16 @@ def cmd_render(args) -> int:
     sensor = scene.sensors()[index]
     if args.alpha and ext in (".jpg", ".jpeg"):  # refused before rendering, not after it (review58)
         raise OptionError(f"--alpha: an alpha channel needs a .png or .exr -o (JPEG has none; got {out!r})")
-    if args.alpha and "opacity" not in scene.integrator().aov_names():  # what _colour_and_opacity looks for
+    if args.alpha and "opacity" not in integrator.aov_names():  # what _colour_and_opacity looks for
         raise OptionError("--alpha: an alpha channel needs the opacity AOV (a fourth channel) in the image: set "
                           "raycast's opacity_aov=true (--raycast opacity_aov=true); a film's own alpha "
                           "(pixel_format rgba) is 1 wherever a ray was traced, not the volume's opacity")
     from rcq.scan.check import scene_warnings
 
-    for line in scene_warnings(scene):
+    for line in scene_warnings(scene, integrator):
         _warn(line)
     t0 = time.perf_counter()
-    img = render(scene, spp=args.spp, sensor=index)
+    img = render(scene, integrator=integrator, spp=args.spp, sensor=index)
     seconds = time.perf_counter() - t0
     h, w = img.shape[:2]
     if ext != ".exr":
@@ -458,7 +470,7 @@ def cmd_render(args) -> int:
     # scene's file says so (hdrfilm's default is float16 too, but rcq's EXRs are measurements: a film that
     # does not say is written in float32, as before review52, whose half EXRs rounded 0.8 to 0.7998 in every
     # default film); uint32 as Mitsuba's integers over [0, 1] (it was float32, with a warning)
-    half = io.film_component_format(sensor.film()) == "float16" and _asks_half(path)
+    half = io.film_component_format(sensor.film()) == "float16" and _asks_half(path, _defines(args.define))
     uint32 = io.film_component_format(sensor.film()) == "uint32"
     # three channels are R, G, B only when the film names them so (a luminance_alpha film with the opacity
     # AOV gives Y, A, opacity: written by their names, not as R, G, B)
@@ -473,6 +485,17 @@ def cmd_render(args) -> int:
         io.write_png(png, io.xyz_to_rgb(img) if xyz else img)
     print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")
     return 0
+
+
+def _integrator_name(integrator) -> str:
+    """An integrator as its XML says it (``volpath``, ``path``, ...: the first word of its description, e.g.
+    ``VolumetricSimplePathIntegrator[...]`` is volpath), else its class name."""
+    text = str(integrator).split("[", 1)[0].strip()
+    known = {"VolumetricSimplePathIntegrator": "volpath", "VolumetricPathIntegrator": "volpath",
+             "VolumetricMISPathIntegrator": "volpathmis", "PathIntegrator": "path", "DirectIntegrator": "direct",
+             "AOVIntegrator": "aov", "PRBIntegrator": "prb", "DepthIntegrator": "depth"}
+    name = known.get(text) or known.get(integrator.class_name())
+    return name or text or integrator.class_name()
 
 
 def _colour_and_opacity(sensor, img):
@@ -755,6 +778,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="XML scene: index of the sensor to render, in declaration order (default 0), as Mitsuba's -s")
     r.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
                    help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8 (see README)")
+    r.add_argument("--integrator", choices=("raycast",), default=None,
+                   help="XML scene: render with raycast in place of the scene's own integrator (e.g. volpath: its "
+                        "settings such as max_depth are not used; said in a line), its options from --raycast")
     r.add_argument("--alpha", action="store_true",
                    help="PNG with an alpha channel from the volume's opacity (an XML scene: with --raycast "
                         "opacity_aov=true; its .exr -o: the PNG beside it)")

@@ -86,6 +86,7 @@ def volume_files(path: str, defaults: dict) -> list[str]:
             if s.get("name") == "filename":
                 name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), s.get("value", ""))
                 full = name if os.path.isabs(name) else os.path.join(os.path.dirname(os.path.abspath(path)), name)
+                full = _or_working_folder(full, name)
                 if full.endswith(".vol"):
                     out.append(full)
     return out
@@ -111,6 +112,16 @@ def _root(path: str):
                 ".mha, ...): resample it to an image (ParaView's Resample To Image) and save it as .vti")
         raise SceneError(f"scene file {path!r} is VTK XML data of type {kind!r}, not a Mitsuba scene: {todo}")
     return root
+
+
+def _or_working_folder(full: str, name: str) -> str:
+    """``full`` (a relative file ``name`` of the scene, resolved against its folder), or, where nothing is
+    there but ``name`` is a file of the working folder, that file: Mitsuba's file resolver looks there after
+    the scene's folder (review61: ``rcq render ../scenes/iso.xml -D vol=mine.vol``, ``mine.vol`` in the
+    working folder, was refused, ``volume file '../scenes/mine.vol' does not exist``, and Mitsuba loads it)."""
+    if os.path.isabs(name) or os.path.exists(full) or not os.path.isfile(name):
+        return full
+    return os.path.abspath(name)
 
 
 def scene_defaults(path: str) -> dict:
@@ -162,7 +173,18 @@ def scene_files(path: str, defaults: dict) -> list[str]:
     return out
 
 
-def _named_files(root, values: dict, folders: list[str], out: list[str], seen: set) -> None:
+def working_folder_files(path: str, defaults: dict) -> list[str]:
+    """The scene's relative file names (``$name`` filled) found in the working folder alone, not beside the
+    scene (:func:`_or_working_folder`): a Dask worker in another working folder would not find them."""
+    root = _root(path)
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in defaults.items()})
+    out: list[str] = []
+    _named_files(root, values, [os.path.dirname(os.path.abspath(path))], [], {os.path.abspath(path)}, out)
+    return out
+
+
+def _named_files(root, values: dict, folders: list[str], out: list[str], seen: set, fallbacks=None) -> None:
     import re
     import xml.etree.ElementTree as ET
 
@@ -177,7 +199,9 @@ def _named_files(root, values: dict, folders: list[str], out: list[str], seen: s
             continue
         name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
         candidates = [name] if os.path.isabs(name) else [os.path.join(f, name) for f in folders]
-        found = [c for c in candidates if os.path.isfile(c)] or candidates[:1]
+        found = [c for c in candidates if os.path.isfile(c)] or [_or_working_folder(candidates[0], name)]
+        if fallbacks is not None and found[0] != candidates[0] and not any(os.path.isfile(c) for c in candidates):
+            fallbacks.append(name)
         for full in found:
             if full not in out:
                 out.append(full)
@@ -190,7 +214,31 @@ def _named_files(root, values: dict, folders: list[str], out: list[str], seen: s
             inner_values = {d.get("name"): d.get("value") for d in inner.iter("default")}
             inner_values.update(values)
             here = os.path.dirname(os.path.abspath(found[0]))
-            _named_files(inner, inner_values, [folders[0]] + ([here] if here != folders[0] else []), out, seen)
+            _named_files(inner, inner_values, [folders[0]] + ([here] if here != folders[0] else []), out, seen,
+                         fallbacks)
+
+
+def film_values(path: str, defaults: dict, name: str) -> list[str]:
+    """The values the scene's films (its XML and the XMLs it includes) give the property ``name`` (e.g.
+    ``component_format``), ``$name`` filled from the ``<default>``s and ``defaults`` (``-D``), as Mitsuba
+    fills them; a film that does not give it adds nothing."""
+    import re
+
+    root = _root(path)
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in defaults.items()})
+    out = []
+    roots = [(root, values)]
+    for f in scene_files(path, defaults):
+        inner = _parsed(f) if f.lower().endswith(".xml") and os.path.isfile(f) else None
+        if inner is not None:  # an included file's own defaults, the scene's (and -D) before them
+            roots.append((inner, {**{d.get("name"): d.get("value") for d in inner.iter("default")}, **values}))
+    for r, vals in roots:
+        for film in r.iter("film"):
+            for el in film:
+                if el.get("name") == name and el.get("value") is not None:
+                    out.append(re.sub(r"\$(\w+)", lambda m, v=vals: v.get(m.group(1), m.group(0)), el.get("value")))
+    return out
 
 
 def accelerated_gridvolumes(path: str, defaults: dict) -> int:
@@ -244,6 +292,7 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     vols = volume_files(path, defines)
     vols += [f for f in scene_files(path, defines) if f.endswith(".vol") and f not in vols and os.path.isfile(f)]
     for vol in vols:  # the scene's grids and those of its included files
+        _through_link(path, vol)
         check_vol(vol)
     text = None
     if size is not None:
@@ -273,6 +322,25 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
             raise
         raise ours from exc
     return scene  # its film and sample count are checked by render (a --spp may replace a sample count of 0)
+
+
+def _through_link(path: str, vol: str) -> None:
+    """Refuse, saying why, a grid that is missing because the scene file is a symbolic link: its relative file
+    names resolve against the link's folder, as Mitsuba's do, not the folder of the file it points to (review61:
+    ``ln -s ~/scenes/iso.xml . && rcq render iso.xml ...`` said ``volume file './data/iso.vol' does not
+    exist``, of a file the user sees beside ``~/scenes/iso.xml``)."""
+    if os.path.exists(vol) or not os.path.islink(path):
+        return
+    here = os.path.dirname(os.path.abspath(path))
+    real = os.path.realpath(path)
+    rel = os.path.relpath(vol, here)
+    there = os.path.join(os.path.dirname(real), rel)
+    if not rel.startswith(os.pardir) and os.path.isfile(there):
+        link = f"folder {rel.split(os.sep)[0]!r}" if os.sep in rel else repr(rel)
+        raise SceneError(f"volume file {vol!r} does not exist: {path!r} is a symbolic link to {real!r}, and a "
+                         "scene's relative file names are found from the folder it is read from (as Mitsuba finds "
+                         f"them), not the linked file's, where {rel!r} is; give {real!r} itself, or put a link to "
+                         f"its {link} beside the link too")
 
 
 @contextlib.contextmanager
