@@ -87,7 +87,7 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         self._key = None
         self._scene = None  # the scene warned about shapes not drawn
         self._box = True
-        self._origins_checked = set()  # (scene, sensor medium, grids) whose rays' origins were checked
+        self._origins_checked = set()  # (scene, sensor medium) whose rays' origins were checked, with these grids
         # the grids of the scene last rendered are kept: two Python threads rendering through one
         # integrator take turns (as raycast's)
         self._lock = threading.Lock()
@@ -102,6 +102,7 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         key = _scene_key(scene)
         if self._grids is None or key != self._key:
             self._key = key
+            self._origins_checked.clear()  # checked against the grids being replaced (the key holds no grid)
             grids = find_grids(scene)
             check_unseen_media(scene, grids)
             if id(scene) != self._scene:
@@ -167,7 +168,9 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         nothing, and the image was the bare background). Checked on the origins of a few of the rays (the
         centre-most, the extremes along each axis and 16 spread; every ray's by the grid's box where the shape is it);
         the sensor named is the scene's whose rays start there."""
-        key = (id(scene), None if medium is None else medium.ptr, self._key)
+        # not the grids' key: its HeldArrays kept every data array checked alive (one per new grid, unbounded);
+        # _sample empties the set when it reads new grids
+        key = (id(scene), None if medium is None else medium.ptr)
         if key in self._origins_checked or o.shape[0] == 0:
             return
         self._origins_checked.add(key)
