@@ -398,6 +398,17 @@ class RaycastOptions:
         keep = {k: self._values[k] for k in self._given}
         if "tf" in changes:
             keep = {k: v for k, v in keep.items() if k not in _TF_NAMES}
+        elif set(changes) & set(_TF_NAMES) and isinstance(keep.get("tf"), transfer.TF_CLASSES):
+            # the TF is an object (params.update() builds one from the traversed arrays; or one was given): its
+            # options by name replace their fields, the kind and the rest kept. Refused before ("set them on the
+            # object"): a fit that changed the TF through params.update(opt) could not take the advice of the
+            # refusal of another number of points, set_options(tf_points=...)
+            tf = keep.pop("tf")
+            keep["tf"] = tf.kind
+            if tf.kind == "linear":
+                keep["tf_points"] = np.asarray(tf.points, dtype=np.float64)
+            else:
+                keep.update({n: getattr(tf, _TF_FIELD[n]) for n in _TF_PARAMS[tf.kind]})
         return RaycastOptions(**{**keep, **changes})
 
     def key(self, cache: str | None = None) -> str:
