@@ -507,8 +507,8 @@ class VolumeRenderer:
         #: ``order="pre"`` shades for the scene's first sensor's direction, as the image does
         #: (:meth:`_lights_and_view`)
         self.sensor = None
-        #: (scene, sensor, its medium, pose) whose camera :meth:`_warn_camera_outside` checked against the grids
-        #: in force (emptied when :meth:`grids` rebuilds them)
+        #: (scene, sensor, its medium, the grids' placement, pose) whose camera :meth:`_warn_camera_outside`
+        #: checked
         self._camera_checked: set = set()
 
     def _sensor(self, scene):
@@ -566,9 +566,6 @@ class VolumeRenderer:
                 for cache in caches.values():
                     cache.clear()
             self._gradient_skip.clear()
-            # the cameras checked against the grids being replaced: checked again (their key names no grid: a
-            # key that held the grid key held its data array, 256 grids of a fit kept alive, 8 MiB each at 128^3)
-            self._camera_checked.clear()
             grids = find_grids(scene, self.options.data_format, previous)
             check_unseen_media(scene, grids)
             self._check_volume_tf(grids)
@@ -1066,8 +1063,15 @@ class VolumeRenderer:
         sensor = self._sensor(scene)
         # the camera's pose too: a camera moved by params.update() (into the volume, in a fly-through) is checked
         # where it is now (review53: only its first pose was, and a camera moved inside said nothing)
-        # not the grid key (its HeldArray keeps the data array alive): grids() empties the set when it rebuilds
-        key = (id(scene), id(sensor), None if sensor_medium is None else sensor_medium.ptr, _camera_pose(sensor))
+        # what the check reads of the grids (their media, boxes and shapes), not the grid key: new data in the same
+        # place (every step of a fit) need no new check (it took 0.26 s of a 0.34 s step at 16^3, 32^2), and
+        # the grid key's HeldArray kept each step's data array alive in the set (256 grids of a fit, 8 MiB each
+        # at 128^3)
+        placed = (self._box_path, tuple((g.medium.ptr, np.asarray(g.to_local, dtype=np.float64).tobytes(),
+                                         tuple(tuple(float(c) for c in (*sh.bbox().min, *sh.bbox().max))
+                                               for sh in g.shapes)) for g in self._grids))
+        key = (id(scene), id(sensor), None if sensor_medium is None else sensor_medium.ptr, placed,
+               _camera_pose(sensor))
         if sensor is None or key in self._camera_checked:
             return
         if len(self._camera_checked) >= 256:  # a long session's many poses: what was checked long ago goes

@@ -153,3 +153,32 @@ def test_a_window_tf_keeps_its_traversed_values_when_one_is_set_by_name():
     assert (tf.kind, tf.lo, tf.hi) == ("window", np.float32(0.25), 0.7)
     with pytest.raises(OptionError, match="'tf_iso' given but tf='window' does not use it"):
         scene.integrator().set_options(tf_iso=0.5)
+
+
+def test_a_fit_step_does_not_check_the_camera_again(monkeypatch):
+    """The camera-inside check (``_warn_camera_outside``: the sensor's ray origins against each medium's shape)
+    ran again at every step of a fit, since its key held the grid key, which new data change: 6 of the step's
+    21 kernels and 0.26 s of its 0.34 s (physical mode, 16^3 grid, 32^2 film, median of 15 steps; 0.079 s
+    without the check). Its key is now what it reads of the grids (media, boxes, shapes) and the camera's
+    pose: 10 steps check once (10 times before), 0.088 s a step; a camera moved is still checked again."""
+    import rcq.renderer as renderer
+
+    calls = []
+    real = renderer.sensor_ray_origins
+    monkeypatch.setattr(renderer, "sensor_ray_origins", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    scene = mi.load_dict(grid_scene(_blob(N), res=(16, 16)))
+    params = mi.traverse(scene)
+    opt = mi.ad.Adam(lr=0.02)
+    opt[KEY] = params[KEY]
+    params.update(opt)
+    for it in range(10):
+        img = mi.render(scene, params, spp=1, seed=it)
+        dr.backward(dr.mean(dr.square(img - 0.5), axis=None))
+        opt.step()
+        opt[KEY] = dr.clip(opt[KEY], 0.0, 1.0)
+        params.update(opt)
+    assert len(calls) == 1, len(calls)
+    params["sensor.to_world"] = mi.ScalarTransform4f().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])
+    params.update()
+    mi.render(scene, spp=1)
+    assert len(calls) == 2, len(calls)
