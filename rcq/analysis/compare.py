@@ -329,6 +329,32 @@ def pixel_correlation(rfilter, step: float = 1 / 512) -> tuple | None:
     return tuple(v / a[0] for v in a) if a[0] > 0 else None
 
 
+def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independent: bool):
+    """``(scene, line)``: the scene the agreement renders, and what compare says of it (None: nothing to say).
+    A film whose reconstruction filter is wider than a box (Mitsuba's default ``gaussian``, radius 2; ``tent``,
+    ``mitchell``, ...) splats each sample into the pixels within its radius: where volpath's escaping samples
+    are 0 (:func:`volpath_escapes`) every pixel they reach had to be left out (13 of 576 pixels kept of a 24x24
+    view from z = 6 of a cube whose medium the sensor names), and neighbouring pixels' noise is correlated. The
+    agreement renders a copy of the scene whose films have ``<rfilter type="box"/>`` (the same expectation, the
+    pixel's own area, in both renderers), where a sample reaches its own pixel alone; the speed rows keep the
+    scene's filter. Where the film is not in the scene file (an included file) the scene's filter is kept."""
+    rf = scene.sensors()[0].film().rfilter()
+    if rf.class_name() == "BoxFilter":
+        return scene, None
+    name = {"GaussianFilter": "gaussian", "TentFilter": "tent", "MitchellNetravaliFilter": "mitchell",
+            "CatmullRomFilter": "catmullrom", "LanczosSincFilter": "lanczos"}.get(rf.class_name(), rf.class_name())
+    boxed = load_scene_with(scene_path, defines, size=res, independent_sampler=independent, box_filter=True)
+    if boxed.sensors()[0].film().rfilter().class_name() != "BoxFilter":
+        return scene, (f"compare: the film's reconstruction filter ({name}, radius {float(rf.radius()):g} pixels) "
+                       "is kept for the agreement (its film is not in the scene file to give a box filter): "
+                       "neighbouring pixels' noise is correlated, and volpath's escaping samples reach the "
+                       "pixels within its radius")
+    return boxed, (f"compare: the agreement renders the film with a box reconstruction filter in place of the "
+                   f"scene's {name} (radius {float(rf.radius()):g} pixels): each sample reaches its own pixel "
+                   "alone (independent pixels; where volpath's camera rays escape a medium, only their own "
+                   "pixels are left out); the speed rows render the scene's own filter")
+
+
 def escapes_line(n: int, of: int, names) -> str:
     """What compare says of :func:`volpath_escapes`'s pixels."""
     return (f"NOTE: {n} of {of} pixels left out of the agreement: their camera rays leave the medium "
@@ -465,7 +491,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     defines = {k: str(v) for k, v in (defines or {}).items()}
     scene = load_scene_with(scene_path, defines, size=res)  # the film set directly where no res default
     sampler = scene.sensors()[0].sampler().class_name() if scene.sensors() else "IndependentSampler"
-    if sampler != "IndependentSampler":
+    independent = sampler != "IndependentSampler"
+    if independent:
         # Mitsuba 3.9.1's stratified and ldsampler correlate the dimensions of a sample (stratified: adjacent
         # next_1d draws at r = -0.02; ldsampler: five draws all below 0.3 at 0.4 times the independent rate), and
         # volpath's delta tracking, which draws one dimension per collision, is biased under them (absorb.xml
@@ -489,6 +516,9 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           "weights, rcq in float32; add <boolean name=\"accel\" value=\"false\"/> to each for a "
                           "float32 reference", stacklevel=3)
     _check_comparable(scene)
+    agree_scene, filter_line = box_filter_scene(scene, scene_path, defines, res, independent)
+    if filter_line:
+        progress(filter_line)
     to_rgb = film_srgb(scene)  # an xyz film's X, Y, Z as linear sRGB: every number and FLIP below in sRGB
     # the agreement checks the scene's own raycast (its XML options; f = 16 and no early termination where
     # it sets neither), with --raycast on top
@@ -518,7 +548,10 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
             f"against 0.743) and compare would FAIL whatever raycast does; remove <ref id=\"{outside}\" "
             "name=\"medium\"/> from the sensor if the camera is not in the medium, or put the camera inside a "
             "shape that holds it")
-    escapes, escaped_media = volpath_escapes(scene)
+    # the pixels volpath's escaping samples reach: under the agreement's box filter (their own pixels), and
+    # under the scene's filter for the speed rows, which render the scene as it is
+    escapes, escaped_media = volpath_escapes(agree_scene)
+    escapes_own = escapes if agree_scene is scene else volpath_escapes(scene)[0]
     if not (mask & ~escapes).any():  # the test would pass on the background alone
         raise OptionError(
             f"compare: every pixel that sees a medium is left out of the agreement, so nothing would be tested: "
@@ -552,8 +585,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     if "XYZ" in result["colour_space"]:
         progress(f"an xyz film: every image in {result['colour_space']}, as rcq render shows it")
     progress(f"agreement: volpath {B_vp} x {spp_vp} spp and raycast 4 x 32 spp at {W}x{H} ...")
-    vp = to_rgb(render_batches(scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000, tick=tick))
-    rc = to_rgb(render_batches(scene, probe, batches=4, spp=32, seed0=0, tick=tick))
+    vp = to_rgb(render_batches(agree_scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000, tick=tick))
+    rc = to_rgb(render_batches(agree_scene, probe, batches=4, spp=32, seed0=0, tick=tick))
     # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds
     floor = max(sample_bound(scene, g) for g in grids) / (B_vp * spp_vp)
     if escapes.any():  # volpath's 0 there is its own (volpath_escapes): both sides set to 0, left out of the test
@@ -567,10 +600,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         result["volpath_sensor_medium_outside"] = outside
         progress(f"NOTE: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
                  "is unbiased where its rays meet the shape; "
-                 + ("the pixels its escaping samples reach (the film's filter spreads each over its radius) are "
-                    "left out above" if escapes.any() else "its rays that miss it see the environment, as "
-                    "raycast's do") + "; remove the sensor's medium if the camera is not in it")
-    rho = pixel_correlation(scene.sensors()[0].film().rfilter())
+                 + ("the pixels its escaping samples reach (the film's filter spreads each over its radius; "
+                    "a box filter's, its own pixel) are left out above" if escapes.any()
+                    else "its rays that miss it see the environment, as raycast's do")
+                 + "; remove the sensor's medium if the camera is not in it")
+    if filter_line:
+        result["agreement_rfilter"] = {"scene": scene.sensors()[0].film().rfilter().class_name(),
+                                       "agreement": agree_scene.sensors()[0].film().rfilter().class_name()}
+    rho = pixel_correlation(agree_scene.sensors()[0].film().rfilter())
     verdict, t_img = agreement(rc_t, vp_t, alpha=0.01, floor=floor, rho=rho)
     t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
@@ -581,14 +618,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         opts_text += f"; from the scene: {', '.join(own)}"
     progress(f"agreement raycast ({opts_text}) vs volpath (max_depth={max_depth}, {B_vp}x{spp_vp} spp): "
              f"{verdict}")
-    result["offsets"] = offset_check(scene, grids, rc, vp, floor)  # every medium's offsets
+    result["offsets"] = offset_check(agree_scene, grids, rc, vp, floor)  # every medium's offsets
     progress(describe_offsets(result["offsets"]))
     if scattering and scene.environment() is not None and probe.renderer.options.env_samples > 0:
         no_env = mi.load_dict({"type": "raycast"})
         no_env.renderer.options = probe.renderer.options.with_(env_samples=0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "env_samples=0 leaves the term out": that is the point here
-            without = to_rgb(render_batches(scene, no_env, batches=2, spp=32, seed0=0))
+            without = to_rgb(render_batches(agree_scene, no_env, batches=2, spp=32, seed0=0))
         total = float(rc.mean())
         result["environment_scattering"] = {
             "env_samples": probe.renderer.options.env_samples, "mean_with": total,
@@ -635,9 +672,9 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     for spp in spp_sweep:
         img, sec, comp = _timed(scene, volpath, spp, 0)
         img = to_rgb(img)
-        if escapes.any():  # volpath's own 0 there (volpath_escapes): its error measured elsewhere
+        if escapes_own.any():  # volpath's own 0 there (volpath_escapes): its error measured elsewhere
             img = np.array(img, copy=True)
-            img[escapes] = np.asarray(reference(spp, f_ref, False))[escapes]
+            img[escapes_own] = np.asarray(reference(spp, f_ref, False))[escapes_own]
         bar.update(2)
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp, f_ref, False)),
@@ -690,7 +727,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
 
     # 3. multiple scattering left out
     if scattering:
-        full = io.colour(to_rgb(render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1,
+        full = io.colour(to_rgb(render(agree_scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1,
                                                                        "hide_emitters": hide}),
                                        spp=spp_vp * (2 if quick else 4), seed=77)))  # an rgba film's alpha: no light
         tick()

@@ -229,13 +229,15 @@ def load_scene(path: str, **defaults):
 
 
 def load_scene_with(path: str, defines: dict | None = None, *, size: int | None = None,
-                    independent_sampler: bool = False):
+                    independent_sampler: bool = False, box_filter: bool = False):
     """:func:`load_scene` with ``defines`` as a dict, and optionally the film's longer side made ``size``
     pixels, its aspect ratio kept (the other side ``round(size * short / long)``, at least 1): through the
     scene's ``res`` default where its film's width and height are both ``$res`` (a square film the scene
     sizes itself; ``defines`` setting ``res`` wins), else by setting the film's width and height in the XML
     itself (its crop window scaled with it). ``independent_sampler``: every sensor's sampler of the scene
-    file made ``independent``, its ``sample_count`` and ``seed`` kept (:func:`_independent_samplers`)."""
+    file made ``independent``, its ``sample_count`` and ``seed`` kept (:func:`_independent_samplers`).
+    ``box_filter``: every sensor's film of the scene file given ``<rfilter type="box"/>`` in place of its own
+    (:func:`_box_filters`)."""
     from rcq.io.volfile import check_vol
 
     path = os.fsdecode(os.fspath(path))  # a pathlib.Path from Python (mi.load_file takes a str only)
@@ -253,6 +255,8 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
             text = _resized(path, int(size), defines)
     if independent_sampler:
         text = _independent_samplers(text if text is not None else _xml_text(path))
+    if box_filter:
+        text = _box_filters(text if text is not None else _xml_text(path))
     if text is not None:
         # a -D whose only $uses were the film's sizes (or a sampler's other properties), now written out or
         # gone: Mitsuba would refuse it as unused
@@ -342,6 +346,22 @@ def _independent_samplers(text: str) -> str:
             for child in list(sampler):
                 if child.get("name") not in ("sample_count", "seed"):
                     sampler.remove(child)
+    return ET.tostring(root, encoding="unicode")
+
+
+def _box_filters(text: str) -> str:
+    """``text`` with the ``<film>`` of each ``<sensor>`` given a ``box`` reconstruction filter (its own
+    ``<rfilter>``, with its properties, removed; a film without one gets one in place of Mitsuba's default
+    gaussian): each sample then reaches its own pixel alone."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(text)
+    for sensor in root.iter("sensor"):
+        for film in sensor.findall("film"):
+            for child in list(film):
+                if child.tag == "rfilter":
+                    film.remove(child)
+            ET.SubElement(film, "rfilter", {"type": "box"})
     return ET.tostring(root, encoding="unicode")
 
 
