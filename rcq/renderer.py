@@ -47,6 +47,7 @@ from rcq.march.adjoint_tf import (
 )
 from rcq.march.extent import (
     camera_outside_medium_message,
+    escapes_to_zero,
     media_pieces,
     medium_intervals,
     point_inside_shape,
@@ -54,6 +55,8 @@ from rcq.march.extent import (
     sensor_ray_origins,
     shape_is_grid_box,
     transition_table,
+    unenclosed_exterior_message,
+    unenclosed_exteriors,
 )
 from rcq.march.lights import MANY_VIEWS, scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
@@ -581,6 +584,8 @@ class VolumeRenderer:
                 self._warn_about(scene, g)
             if previous is None:  # a scene new to this renderer (not new data in the same one)
                 warn_undrawn_shapes(scene, "raycast", stacklevel=4)
+                for sh, m in unenclosed_exteriors(scene, [g.medium for g in grids if g.medium is not None]):
+                    warnings.warn("raycast: " + unenclosed_exterior_message(sh, m), stacklevel=4)
         for g in self._grids:
             if g.data_format != self.options.data_format:
                 g.store(self.options.data_format)
@@ -1095,6 +1100,22 @@ class VolumeRenderer:
                         "it: volpath fills space with it from the camera on (Mitsuba's homogeneous medium is "
                         "unbounded: measured image mean 0.040 against raycast's 0.743 on a sphere), raycast reads "
                         "it within its shapes' box only; remove the sensor's medium if the camera is not in it",
+                        stacklevel=5)
+                    return
+        if sensor_medium is not None and escapes_to_zero(sensor_medium):
+            # a heterogeneous one (the camera outside its shapes): the rays that miss them end in the medium
+            for g in self._grids:
+                if g.medium.ptr == sensor_medium.ptr and not any(point_inside_shape(scene, sh, p) for sh in g.shapes):
+                    mid = sensor_medium.id() or "(no id)"
+                    warnings.warn(
+                        f"raycast: sensor {sensor.id() or 'the sensor'!r} names the heterogeneous medium {mid!r} "
+                        "as its medium but is outside every shape that holds it: volpath starts its rays in "
+                        f"{mid!r}, and those that miss the shape are still in it when they pass their last "
+                        "surface (none): volpath's path ends there and renders them 0 (Mitsuba 3.9.1: the "
+                        "transmittance to infinity over its pdf, 0/0, with has_spectral_extinction, the "
+                        "heterogeneous medium's default), while raycast shows the environment; remove "
+                        f'<ref id="{mid}" name="medium"/> from the sensor if the camera is not in the medium '
+                        "(or give it has_spectral_extinction=false, with which volpath shows the environment too)",
                         stacklevel=5)
                     return
 

@@ -3,6 +3,9 @@ write them: films with Mitsuba's default gaussian filter, sensor media, shapes o
 
 import sys
 
+import mitsuba as mi
+import numpy as np
+
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 
 
@@ -27,3 +30,63 @@ def test_compare_under_a_gaussian_film_tests_the_pixels_a_box_filter_leaves(tmp_
     line = next(s for s in said if "box reconstruction filter" in s)
     assert "gaussian (radius 2 pixels)" in line and "speed rows render the scene's own filter" in line, line
 
+
+def _exterior_scene(integrator, nested=False):
+    """review 44's blob in a cube whose ``exterior`` is its own medium ("fog inside and around it"); ``nested``:
+    a sphere of radius 0.5 holding it, with the cube's medium as its exterior (Mitsuba's nested media)."""
+    from test_review44 import _blob
+
+    T = mi.ScalarTransform4f
+    med = {"type": "heterogeneous", "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_blob()),
+                                                "to_world": T().translate([-1, -1, -1]).scale(2)},
+           "scale": 3.0, "albedo": 0.0}
+    shapes = {"box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "med"},
+                      "exterior": {"type": "ref", "id": "med"}}}
+    if nested:
+        shapes = {"ball": {"type": "sphere", "radius": 0.5, "bsdf": {"type": "null"},
+                           "interior": {"type": "ref", "id": "inner"}, "exterior": {"type": "ref", "id": "med"}},
+                  "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "med"}}}
+    return mi.load_dict({"type": "scene", "integrator": integrator, "med": med, "inner": dict(med, scale=6.0),
+                         "env": {"type": "constant", "radiance": 1.0}, **shapes,
+                         "sensor": {"type": "perspective", "fov": 50,
+                                    "to_world": T().look_at(origin=[0.3, 0.4, 3], target=[0, 0, 0], up=[0, 1, 0]),
+                                    "film": {"type": "hdrfilm", "width": 16, "height": 16,
+                                             "rfilter": {"type": "box"}}}})
+
+
+def _said(scene, what):
+    import warnings
+
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        img = np.array(mi.render(scene, spp=4, seed=0), dtype=np.float64)
+    return img, [str(w.message) for w in rec if what in str(w.message)]
+
+
+def test_raycast_says_where_volpaths_rays_end_inside_a_medium():
+    """Two scenes whose camera rays are still inside a heterogeneous medium when they pass their last surface,
+    where volpath's path ends and it renders 0 (Mitsuba 3.9.1's ``volpath.cpp``: the medium's transmittance to
+    infinity over its pdf, 0/0, with ``has_spectral_extinction``, the default) and raycast integrates on to the
+    medium's box and shows the environment. (1) A cube named as its medium's ``exterior`` too, the camera
+    outside (16x16): volpath image mean 0.028, raycast 0.687. (2) The sensor names the cube's medium, the camera
+    outside it at z = 3 (review 44's scene, fov 60): volpath 0 where rays miss the cube. Before: ``rcq render``
+    with raycast said nothing in either (only ``rcq compare`` left the pixels out). Now raycast warns, naming
+    the shape or the sensor, the medium, volpath's 0 and the line to remove; not for Mitsuba's nested media
+    (a sphere whose exterior is the cube's medium, inside the cube: raycast 0.822, volpath 0.823), nor for a
+    medium with ``has_spectral_extinction=false`` (volpath shows the environment there too)."""
+    from test_review44 import _scene
+
+    img, said = _said(_exterior_scene({"type": "raycast"}), "as its exterior")
+    assert len(said) == 1, said
+    assert "shape 'box' names the medium 'med' as its exterior (and its interior)" in said[0], said
+    assert "renders them 0" in said[0] and '<ref id="med" name="exterior"/>' in said[0], said
+    vp = np.array(mi.render(_exterior_scene({"type": "volpath"}), spp=16, seed=1), dtype=np.float64)
+    assert vp.mean() < 0.1 < 0.5 < img.mean(), (vp.mean(), img.mean())
+    assert not _said(_exterior_scene({"type": "raycast"}, nested=True), "as its exterior")[1]
+
+    origin = (0.0, 0.0, 3.0)
+    img, said = _said(_scene({"type": "raycast"}, origin, True), "outside every shape")
+    assert len(said) == 1 and "sensor 'sensor' names the heterogeneous medium 'med'" in said[0], said
+    assert "renders them 0" in said[0] and '<ref id="med" name="medium"/>' in said[0], said
+    assert not _said(_scene({"type": "raycast"}, origin, True, hse=False), "outside every shape")[1]
+    assert not _said(_scene({"type": "raycast"}, (0.0, 0.0, 0.2), True), "outside every shape")[1]  # inside

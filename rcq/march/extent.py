@@ -304,3 +304,46 @@ def camera_outside_medium_message(sensor, medium, shape, origin_only: bool = Fal
             f"{mid or '(no id)'!r} it does not name as its medium: its rays start outside every medium, as "
             f"volpath's do, and see none of this medium from inside it (they leave the shape into its "
             f"exterior); if the camera is in the medium, add {ref}")
+
+
+def escapes_to_zero(medium) -> bool:
+    """Whether volpath 3.9.1 renders 0 a ray that is in ``medium`` when it meets no further surface: a
+    heterogeneous medium with ``has_spectral_extinction`` (its default) divides a transmittance of 0 by a pdf of
+    0 there (``src/integrators/volpath.cpp``: ``tr / tr_pdf``, taken as 0); a homogeneous one is unbounded and
+    absorbs the ray. With ``has_spectral_extinction=false`` the ray sees the environment, as raycast's do."""
+    return medium is not None and (medium.is_homogeneous() or medium.has_spectral_extinction())
+
+
+def unenclosed_exteriors(scene, media) -> list:
+    """``[(shape, medium), ...]``: the medium-transition shapes whose ``exterior`` is one of ``media`` (one
+    that :func:`escapes_to_zero`) with no other shape holding that medium as its interior around them (its box's
+    centre inside none of them). volpath's rays leaving such a shape stay in the medium, meet no further
+    surface, and end there: 0. (A sphere with ``exterior`` B inside a cube whose interior is B is the nested
+    media Mitsuba means: its rays meet the cube's face and leave B there.)"""
+    ptrs = [m.ptr for m in media]
+    shapes = [sh for sh in scene.shapes() if sh.is_medium_transition()]
+    out = []
+    for sh in shapes:
+        ext = sh.exterior_medium()
+        if ext is None or ext.ptr not in ptrs or not escapes_to_zero(ext):
+            continue
+        c = np.array(sh.bbox().center(), np.float64)
+        holders = [o for o in shapes if o is not sh and o.interior_medium() is not None
+                   and o.interior_medium().ptr == ext.ptr]
+        if not any(point_inside_shape(scene, o, c) for o in holders):
+            out.append((sh, ext))
+    return out
+
+
+def unenclosed_exterior_message(shape, medium) -> str:
+    """The warning for a shape of :func:`unenclosed_exteriors`."""
+    sid, mid = shape.id() or "(no id)", medium.id() or "(no id)"
+    inner = shape.interior_medium()
+    same = inner is not None and inner.ptr == medium.ptr
+    return (f"shape {sid!r} names the medium {mid!r} as its exterior{' (and its interior)' if same else ''}, and no "
+            f"shape that holds {mid!r} is around it: rays leaving {sid!r} are still in {mid!r} when they pass "
+            "their last surface, and volpath's path ends there: it renders them 0 (Mitsuba 3.9.1: the medium's "
+            "transmittance to infinity over its pdf, 0/0, with has_spectral_extinction, the heterogeneous "
+            "medium's default; a homogeneous medium is unbounded), while raycast integrates on to the medium's "
+            f"box and shows the environment beyond it; remove <ref id=\"{mid}\" name=\"exterior\"/> from the "
+            f"shape if the medium is inside it only, or enclose it in a shape whose interior is {mid!r}")
