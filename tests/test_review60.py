@@ -90,3 +90,59 @@ def test_raycast_says_where_volpaths_rays_end_inside_a_medium():
     assert "renders them 0" in said[0] and '<ref id="med" name="medium"/>' in said[0], said
     assert not _said(_scene({"type": "raycast"}, origin, True, hse=False), "outside every shape")[1]
     assert not _said(_scene({"type": "raycast"}, (0.0, 0.0, 0.2), True), "outside every shape")[1]  # inside
+
+
+_LIT = """<scene version="3.0.0">
+  <integrator type="raycast"/>
+  <medium type="heterogeneous" id="fog">
+    <volume name="sigma_t" type="gridvolume"><string name="filename" value="g.vol"/>
+      <boolean name="use_grid_bbox" value="true"/></volume>
+    <float name="scale" value="3"/><rgb name="albedo" value="0.8"/>
+  </medium>
+  <shape type="cube" id="box"><bsdf type="null"/><ref id="fog" name="interior"/></shape>
+  <emitter type="point"><point name="position" x="0.2" y="0.1" z="0.3"/><rgb name="intensity" value="1"/></emitter>
+  <sensor type="perspective" id="cam">
+    <float name="fov" value="45"/>
+    <transform name="to_world"><lookat origin="0.6,0.8,3.5" target="0,0,0" up="0,1,0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="16"/></film>
+  </sensor>
+</scene>
+"""
+
+
+def test_a_point_light_inside_the_medium_leaves_the_agreement_able_to_fail(tmp_path):
+    """A point light (intensity 1) inside a scattering fog cube (albedo 0.8), ``rcq compare lit.xml --res 16
+    --quick``. The test's floor (one volpath sample's largest step in a pixel's mean) took the light's
+    irradiance at the volume's box, distance 0 for a light inside (capped at 0.01): 1e4 x the intensity, a floor
+    of 1.66 on every pixel, whose values are about 0.012 and volpath's noise 10 % of that. Before: the test
+    agreed with max|t| 0.14, and agreed with a raycast 30 % too bright in the top half and 30 % too dark in the
+    bottom half (max|t| 0.22, p(pixel) = p(sum t^2) = p(regions) = 1; only an image-mean shift could fail).
+    Now the floor is per pixel (:func:`sample_bound_image`: at max_depth 2 the one scattering vertex is on the
+    pixel's camera ray, so the light's distance to those rays bounds it): median 1.9e-4, about a third of a
+    pixel's noise; the right raycast agrees (max|t| 2.87) and that wrong one fails (p(sum t^2) 1e-79,
+    p(regions) 1.3e-6)."""
+    from test_review44 import _xml
+
+    from rcq.analysis.batches import render_batches
+    from rcq.analysis.compare import _raycast, sample_bound, sample_bound_image
+    from rcq.analysis.stats import agreement
+    from rcq.io.scene import load_scene_with
+
+    _xml(tmp_path, "0,0,3", False)  # its g.vol
+    (tmp_path / "lit.xml").write_text(_LIT)
+    scene = load_scene_with(str(tmp_path / "lit.xml"), {}, size=16, box_filter=True)
+    probe = _raycast(16.0)
+    grids = probe.renderer.grids(scene)
+    n = 6 * 64
+    old = max(sample_bound(scene, g) for g in grids) / n
+    floor = sample_bound_image(scene, grids) / n
+    assert old > 1.0 and np.median(floor) < 1e-3, (old, np.median(floor))
+    vp = render_batches(scene, mi.load_dict({"type": "volpath", "max_depth": 2}), 6, 64, seed0=10_000)
+    rc = render_batches(scene, probe, 4, 32)
+    assert agreement(rc, vp, alpha=0.01, floor=floor)[0].passed
+    wrong = rc.copy()
+    wrong[:, :8] *= 1.3
+    wrong[:, 8:] *= 0.7
+    before, after = agreement(wrong, vp, alpha=0.01, floor=old)[0], agreement(wrong, vp, alpha=0.01, floor=floor)[0]
+    assert before.p_pixel > 0.5 and before.p_region > 0.5, before
+    assert not after.passed and min(after.p_pixel, after.p_region) < 1e-3, after

@@ -109,6 +109,63 @@ def sample_bound(scene, grid) -> float:
     return max(bound, 1e-6)
 
 
+def sample_bound_image(scene, grids, sub: int = 4) -> np.ndarray:
+    """:func:`sample_bound` per pixel (H, W): at ``max_depth = 2`` volpath's one scattering vertex lies on the
+    pixel's camera ray, so a point (or spot) light's irradiance there is at most its intensity over the squared
+    distance from the light to the pixel's rays (the least over ``sub`` x ``sub`` probe rays, less the probe
+    spacing at that depth) or to the volume's box, whichever is farther. To the box alone (:func:`sample_bound`),
+    a light inside the box gave distance 0 (capped at 0.01) and every pixel a floor of 1e4 x the light's
+    intensity: a point light of intensity 1 inside a fog cube (16x16, --quick) had a floor of 1.66 on pixels of
+    0.012, 140 times their noise, max|t| 0.16, and only the image mean could fail. Directional lights and the
+    environment as :func:`sample_bound`."""
+    from rcq.march.lights import scene_lights
+    from rcq.renderer import environment_bound
+
+    ray, W, H, sub = _camera_rays(scene, sub)
+    o = np.stack([np.asarray(c, np.float64) for c in (ray.o.x, ray.o.y, ray.o.z)], axis=-1)
+    d = np.stack([np.asarray(c, np.float64) for c in (ray.d.x, ray.d.y, ray.d.z)], axis=-1)
+    n = H * sub * W * sub
+    o, d = np.broadcast_to(o, (n, 3)).reshape(H * sub, W * sub, 3), np.broadcast_to(d, (n, 3)).reshape(
+        H * sub, W * sub, 3)
+
+    def spread(a):  # the largest step between neighbouring probe rays (a pixel's rays lie within it of one)
+        out = np.zeros(a.shape[:2])
+        for axis in (0, 1):
+            if a.shape[axis] > 1:
+                step = np.linalg.norm(np.diff(a, axis=axis), axis=-1)
+                pad = [(0, 0), (0, 0)]
+                pad[axis] = (0, 1)
+                out = np.maximum(out, np.maximum(np.pad(step, pad, mode="edge"),
+                                                 np.pad(step, [(b, a_) for a_, b in pad], mode="edge")))
+        return out
+
+    do, dd = spread(o), spread(d)
+    lights = scene_lights(scene, "scattering")
+    bound = np.full((H, W), environment_bound(scene), np.float64)
+    for g in grids:
+        if not g.albedo:
+            continue
+        gg = abs(g.phase_g or 0.0)
+        p_max = (1 + gg) / (4 * math.pi * (1 - gg) ** 2)
+        corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ g.to_world.T
+        lo, hi = corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
+        E = np.zeros((H * sub, W * sub))
+        for light in lights:
+            if light.kind == "directional":
+                E += max(light.color)
+                continue
+            pos = np.array(light.vector, np.float64)
+            q = pos - o
+            t = np.maximum(np.einsum("ijk,ijk->ij", q, d), 0.0)
+            r = np.linalg.norm(q - t[..., None] * d, axis=-1) - (do + t * dd)
+            # the vertex is on the ray and in the volume's box: the farther of the two distances bounds it
+            r = np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi)))
+            E += max(light.color) / np.maximum(r, 1e-2) ** 2
+        E = E.reshape(H, sub, W, sub).max(axis=(1, 3))
+        bound = np.maximum(bound, environment_bound(scene) + g.albedo * p_max * E)
+    return np.maximum(bound, 1e-6)
+
+
 def film_srgb(scene):
     """The conversion of the scene's renders to what compare measures: an ``xyz`` film's X, Y, Z
     (``pixel_format="xyz"``) as linear sRGB R, G, B (Mitsuba's ``srgb_to_xyz`` inverted, further channels kept),
@@ -588,7 +645,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     vp = to_rgb(render_batches(agree_scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000, tick=tick))
     rc = to_rgb(render_batches(agree_scene, probe, batches=4, spp=32, seed0=0, tick=tick))
     # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds
-    floor = max(sample_bound(scene, g) for g in grids) / (B_vp * spp_vp)
+    floor = sample_bound_image(agree_scene, grids) / (B_vp * spp_vp)  # per pixel: the light's distance to its rays
     if escapes.any():  # volpath's 0 there is its own (volpath_escapes): both sides set to 0, left out of the test
         progress(escapes_line(int(escapes.sum()), int(escapes.size), escaped_media))
         result["volpath_escapes"] = {"pixels": int(escapes.sum()), "media": escaped_media}
