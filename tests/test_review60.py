@@ -146,3 +146,37 @@ def test_a_point_light_inside_the_medium_leaves_the_agreement_able_to_fail(tmp_p
     before, after = agreement(wrong, vp, alpha=0.01, floor=old)[0], agreement(wrong, vp, alpha=0.01, floor=floor)[0]
     assert before.p_pixel > 0.5 and before.p_region > 0.5, before
     assert not after.passed and min(after.p_pixel, after.p_region) < 1e-3, after
+
+
+_FLOOR = ('<shape type="rectangle" id="floor"><transform name="to_world"><scale value="4"/>'
+          '<rotate x="1" angle="-90"/><translate y="-1.2"/></transform><bsdf type="diffuse"/></shape>\n')
+
+
+def test_compare_leaves_out_the_pixels_of_a_floor_raycast_does_not_draw(tmp_path):
+    """A user's fog cube (review 44's blob, albedo 0) stands on a diffuse floor (a rectangle at y = -1.2), the
+    camera at (0.5, 0.7, 3) looking at the cube (fov 60, 16x16): ``rcq compare fog.xml --res 16 --quick``.
+    raycast draws media only (it warns so) and sees the sky through the floor, volpath draws the floor. Before:
+    the agreement tested those pixels too and said ``FAIL: raycast and volpath disagree`` (p(regions) 1e-163,
+    max|t| 138), blaming raycast for the scene. Now the pixels whose rays meet the floor are left out with a
+    NOTE naming it (115 of 256; compare.json's ``undrawn_shapes``) and the 81 others that vary agree
+    (max|t| 3.4); with a scattering
+    medium (albedo 0.5, where the floor also blocks the light volpath scatters, in every pixel) compare
+    refuses before rendering, naming the shape."""
+    import pytest
+    from test_review44 import _xml
+
+    from rcq.analysis.compare import run_compare
+    from rcq.errors import OptionError
+
+    text = open(_xml(tmp_path, "0.5,0.7,3", False)).read().replace('<emitter type="constant">',
+                                                                   _FLOOR + '  <emitter type="constant">')
+    path = tmp_path / "fog.xml"
+    path.write_text(text)
+    said = []
+    r = run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=said.append)
+    assert r["agreement"]["passed"], r["agreement"]
+    assert r["undrawn_shapes"]["shapes"] == ["floor"] and 64 <= r["undrawn_shapes"]["pixels"] <= 192, r
+    assert any(s.startswith("NOTE") and "'floor'" in s and "volpath draws" in s for s in said), said
+    path.write_text(text.replace('<rgb name="albedo" value="0"/>', '<rgb name="albedo" value="0.5"/>'))
+    with pytest.raises(OptionError, match=r"'floor' \(Rectangle\).*raycast draws media only"):
+        run_compare(str(path), str(tmp_path / "out2"), res=16, quick=True, progress=lambda s: None)

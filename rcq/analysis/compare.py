@@ -62,6 +62,7 @@ from rcq.analysis.stats import agreement
 from rcq.errors import OptionError
 from rcq.io import images as io
 from rcq.io.scene import load_scene_with, render
+from rcq.volume.grid import undrawn_shapes
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 SPP_SWEEP = (4, 16, 64, 256, 1024)
@@ -318,7 +319,31 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = 16):
     return _filter_reach(hit, sub, float(sensor.film().rfilter().radius())), names
 
 
-def _filter_reach(hit: np.ndarray, sub: int, radius: float) -> np.ndarray:
+def undrawn_pixels(scene, sub: int | None = None, max_hits: int = 16) -> tuple:
+    """``(pixels (H, W), names)``: the pixels some of whose camera rays meet a shape that is no medium's
+    boundary (a floor, a mesh, an area light's shape; :func:`rcq.volume.grid.undrawn_shapes`), walking through
+    the media's shapes, with every pixel those samples reach through the film's filter, and the shapes' ids.
+    volpath draws such a surface there (and behind the medium), raycast draws media only and sees the
+    environment through it: the two render different images in those pixels, because of the scene."""
+    ray, W, H, sub = _camera_rays(scene, sub)
+    live, met = mi.Bool(True), mi.Bool(False)
+    shapes = [sh for sh in scene.shapes() if not sh.is_medium_transition()]
+    which = mi.Int32(-1)
+    for _ in range(max_hits):
+        si = scene.ray_intersect(ray, live)
+        other = live & si.is_valid() & ~si.shape.is_medium_transition()
+        met |= other
+        for i, sh in enumerate(shapes):
+            which = dr.select(other & (si.shape == mi.ShapePtr(sh)), i, which)
+        live &= si.is_valid() & si.shape.is_medium_transition()
+        ray = si.spawn_ray(ray.d)
+    seen = sorted({int(i) for i in np.unique(np.array(which)) if i >= 0})
+    names = [shapes[i].id() or f"({shapes[i].class_name()})" for i in seen]
+    hit = np.broadcast_to(np.array(met, bool), (H * sub * W * sub,)).reshape(H * sub, W * sub)
+    return _filter_reach(hit, sub, float(scene.sensors()[0].film().rfilter().radius()), cracks=False), names
+
+
+def _filter_reach(hit: np.ndarray, sub: int, radius: float, cracks: bool = True) -> np.ndarray:
     """The (H, W) pixels that the film's samples at the escaping probe rays ``hit`` (H sub, W sub) reach.
     Mitsuba splats each sample into every pixel whose centre lies within the reconstruction filter's
     ``radius`` (in pixels, per axis) of it: Mitsuba's default ``gaussian`` (radius 2) spreads an escaping
@@ -329,8 +354,8 @@ def _filter_reach(hit: np.ndarray, sub: int, radius: float) -> np.ndarray:
     cube, 0 elsewhere). So a probe ray reaches the pixels within ``radius`` plus one probe spacing (where the
     escaping region may extend unseen) of it. A probe ray none of whose eight neighbours escapes is a ray
     through a crack between a mesh's triangles (one of 16 x 16 x 16 rays from inside a cube), which volpath's
-    own samples do not meet: left out."""
-    if sub > 1 and hit.any():
+    own samples do not meet: left out (``cracks=False``: kept, a thin surface's rays)."""
+    if sub > 1 and cracks and hit.any():
         p = np.pad(hit, 1)
         near = np.zeros_like(hit)
         for dy in (-1, 0, 1):
@@ -621,6 +646,22 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                       and (sh.exterior_medium().id() or "") in escaped_media))
     albedo = max(g.albedo or 0.0 for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
+    # surfaces raycast does not draw (a floor, a mesh): volpath draws them, in the pixels whose rays meet them
+    undrawn_all = undrawn_shapes(scene)
+    if undrawn_all and scattering:
+        raise OptionError(
+            f"compare: the scene has {len(undrawn_all)} shape(s) that are no medium's boundary "
+            f"({', '.join(undrawn_all[:6])}): raycast draws media only, volpath draws them, and in a scattering "
+            f"medium (albedo {albedo:g}) they also block and reflect the light that volpath scatters, in every "
+            "pixel: the two render different scenes and compare would FAIL whatever raycast does; remove them "
+            "from the scene (or a copy of it) to compare the medium")
+    undrawn, undrawn_names = undrawn_pixels(agree_scene) if undrawn_all else (np.zeros_like(mask), [])
+    undrawn_own = undrawn if agree_scene is scene or not undrawn_all else undrawn_pixels(scene)[0]
+    if undrawn.any() and not (mask & ~escapes & ~undrawn).any():
+        raise OptionError(
+            f"compare: every pixel that sees a medium also sees a shape raycast does not draw "
+            f"({', '.join(map(repr, undrawn_names))}; volpath draws it), so nothing would be tested; remove it "
+            "from the scene (or a copy of it) to compare the medium")
     max_depth = 2 if scattering else -1
     hide = bool(probe.renderer.options.hide_emitters)  # volpath leaves the sky out too
     volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth, "hide_emitters": hide})
@@ -653,6 +694,13 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         rc_t[:, escapes], vp_t[:, escapes] = 0.0, 0.0
     else:
         rc_t, vp_t = rc, vp
+    if undrawn.any():  # the scene's own difference (undrawn_pixels): both sides set to 0, left out of the test
+        progress(f"NOTE: {int(undrawn.sum())} of {undrawn.size} pixels left out of the agreement: their camera rays "
+                 f"meet {', '.join(map(repr, undrawn_names))}, a shape that is no medium's boundary, which volpath "
+                 "draws and raycast does not (it draws media only and sees the environment through it)")
+        result["undrawn_shapes"] = {"pixels": int(undrawn.sum()), "shapes": undrawn_names}
+        rc_t, vp_t = rc_t.copy(), vp_t.copy()
+        rc_t[:, undrawn], vp_t[:, undrawn] = 0.0, 0.0
     if outside is not None:  # a heterogeneous one (a homogeneous one is refused above)
         result["volpath_sensor_medium_outside"] = outside
         progress(f"NOTE: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
@@ -729,9 +777,10 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     for spp in spp_sweep:
         img, sec, comp = _timed(scene, volpath, spp, 0)
         img = to_rgb(img)
-        if escapes_own.any():  # volpath's own 0 there (volpath_escapes): its error measured elsewhere
+        other = escapes_own | undrawn_own  # volpath's own 0, or surfaces it draws: its error measured elsewhere
+        if other.any():
             img = np.array(img, copy=True)
-            img[escapes_own] = np.asarray(reference(spp, f_ref, False))[escapes_own]
+            img[other] = np.asarray(reference(spp, f_ref, False))[other]
         bar.update(2)
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp, f_ref, False)),
