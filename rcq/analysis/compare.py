@@ -110,7 +110,7 @@ def sample_bound(scene, grid) -> float:
     return max(bound, 1e-6)
 
 
-def sample_bound_image(scene, grids, sub: int = 4) -> np.ndarray:
+def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
     """:func:`sample_bound` per pixel (H, W): at ``max_depth = 2`` volpath's one scattering vertex lies on the
     pixel's camera ray, so a point (or spot) light's irradiance there is at most its intensity over the squared
     distance from the light to the pixel's rays (the least over ``sub`` x ``sub`` probe rays, less the probe
@@ -122,6 +122,13 @@ def sample_bound_image(scene, grids, sub: int = 4) -> np.ndarray:
     from rcq.march.lights import scene_lights
     from rcq.renderer import environment_bound
 
+    lights = scene_lights(scene, "scattering")
+    W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
+    bound = np.full((H, W), environment_bound(scene), np.float64)
+    if not any(g.albedo for g in grids):
+        return np.maximum(bound, 1e-6)
+    if sub is None:  # 4 x 4 probe rays a pixel, fewer for large films: at most about 2^20 rays (25 MB an array)
+        sub = max(1, min(4, int(math.sqrt(2**20 / max(W * H, 1)))))
     ray, W, H, sub = _camera_rays(scene, sub)
     o = np.stack([np.asarray(c, np.float64) for c in (ray.o.x, ray.o.y, ray.o.z)], axis=-1)
     d = np.stack([np.asarray(c, np.float64) for c in (ray.d.x, ray.d.y, ray.d.z)], axis=-1)
@@ -141,8 +148,6 @@ def sample_bound_image(scene, grids, sub: int = 4) -> np.ndarray:
         return out
 
     do, dd = spread(o), spread(d)
-    lights = scene_lights(scene, "scattering")
-    bound = np.full((H, W), environment_bound(scene), np.float64)
     for g in grids:
         if not g.albedo:
             continue
