@@ -180,3 +180,22 @@ def test_compare_leaves_out_the_pixels_of_a_floor_raycast_does_not_draw(tmp_path
     path.write_text(text.replace('<rgb name="albedo" value="0"/>', '<rgb name="albedo" value="0.5"/>'))
     with pytest.raises(OptionError, match=r"'floor' \(Rectangle\).*raycast draws media only"):
         run_compare(str(path), str(tmp_path / "out2"), res=16, quick=True, progress=lambda s: None)
+
+
+def test_compare_refuses_a_medium_without_extinction(tmp_path):
+    """A user sets the fog's ``scale`` to 0 to switch it off (review 44's scene, camera outside, no sensor
+    medium) and runs ``rcq compare``. Both renderers then show the environment exactly in every pixel. Before:
+    compare rendered everything and said ``PASS: raycast and volpath agree`` over 0 tested values (exit 0).
+    Now it refuses before rendering (exit 2), naming the shape, the scale and the grid's largest value."""
+    import pytest
+    from test_review44 import _xml
+
+    from rcq.analysis.compare import run_compare
+    from rcq.errors import OptionError
+
+    path = tmp_path / "off.xml"
+    path.write_text(open(_xml(tmp_path, "0.5,0.7,3", False)).read().replace(
+        '<float name="scale" value="3"/>', '<float name="scale" value="0"/>'))
+    with pytest.raises(OptionError, match=r"no medium has any extinction \('box': scale 0, largest sigma_t"):
+        run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=lambda s: None)
+    assert not (tmp_path / "out" / "compare.json").exists()

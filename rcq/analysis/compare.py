@@ -624,6 +624,12 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           "shape with an interior medium (before any other surface); "
                           + (f"the {inside}" if inside else "point the sensor's to_world at the medium, or move "
                              "its shape into the view"))
+    if all(g.scale * float(np.max(g.data, initial=0.0)) <= 0.0 for g in grids):  # nothing attenuates or scatters
+        said = ", ".join(f"{g.shape_id or '(no id)'!r}: scale {g.scale:g}, largest sigma_t "
+                         f"{float(np.max(g.data, initial=0.0)):g}" for g in grids)
+        raise OptionError(f"compare: no medium has any extinction ({said}): raycast and volpath both render the "
+                          "environment exactly, and the test would PASS on 0 values whatever raycast does; give "
+                          "the medium a positive scale and sigma_t")
     outside = sensor_medium_outside(scene)
     sensor = scene.sensors()[0]
     if outside is not None and sensor.get_medium().is_homogeneous():  # no agreement to test: different scenes
