@@ -199,3 +199,36 @@ def test_compare_refuses_a_medium_without_extinction(tmp_path):
     with pytest.raises(OptionError, match=r"no medium has any extinction \('box': scale 0, largest sigma_t"):
         run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=lambda s: None)
     assert not (tmp_path / "out" / "compare.json").exists()
+
+
+def test_compare_refuses_an_albedo_grid_that_raycast_renders_absorbing(tmp_path):
+    """A user's fog with its albedo given as a gridvolume (0.8 everywhere), as Mitsuba's volumetric examples
+    write it, and ``rcq compare``. raycast renders a non-constant albedo absorption only (it warns so),
+    volpath scatters by it. Before: compare rendered for 13 s (16x16, --quick) and said ``FAIL: raycast and
+    volpath disagree`` (p(regions) 2.5e-155, max|t| 115), blaming raycast. Now it refuses before rendering
+    (exit 2), naming the shape and the constant albedo to give; an albedo grid of zeros (nothing scatters) is
+    compared as before."""
+    import struct
+
+    import pytest
+    from test_review44 import _xml
+
+    from rcq.analysis.compare import _albedo_max, run_compare
+    from rcq.errors import OptionError
+    from rcq.io.scene import load_scene_with
+
+    text = open(_xml(tmp_path, "0.5,0.7,3", False)).read()
+    for name, value in (("alb.vol", 0.8), ("zero.vol", 0.0)):
+        with open(tmp_path / name, "wb") as f:
+            f.write(b"VOL" + bytes([3]) + struct.pack("<iiiii", 1, 4, 4, 4, 1)
+                    + struct.pack("<6f", -1, -1, -1, 1, 1, 1) + np.full(64, value, "<f4").tobytes())
+    grid = ('<volume name="albedo" type="gridvolume"><string name="filename" value="{}"/>'
+            '<boolean name="use_grid_bbox" value="true"/></volume>')
+    path = tmp_path / "alb.xml"
+    path.write_text(text.replace('<rgb name="albedo" value="0"/>', grid.format("alb.vol")))
+    with pytest.raises(OptionError, match=r"medium of 'box' has an albedo that is not a constant.*absorption only"):
+        run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=lambda s: None)
+    zero = tmp_path / "zero.xml"
+    zero.write_text(text.replace('<rgb name="albedo" value="0"/>', grid.format("zero.vol")))
+    scene = load_scene_with(str(zero), {}, size=16)
+    assert [_albedo_max(sh.interior_medium()) for sh in scene.shapes()] == [0.0]

@@ -416,6 +416,15 @@ def pixel_correlation(rfilter, step: float = 1 / 512) -> tuple | None:
     return tuple(v / a[0] for v in a) if a[0] > 0 else None
 
 
+def _albedo_max(medium) -> float | None:
+    """The largest value of a medium's albedo volume (a gridvolume's data), None where it cannot be read."""
+    try:
+        params = mi.traverse(medium)
+        return float(np.max(np.asarray(params["albedo.data"]), initial=0.0)) if "albedo.data" in params else None
+    except Exception:  # noqa: BLE001 - another volume plugin: taken as scattering
+        return None
+
+
 def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independent: bool):
     """``(scene, line)``: the scene the agreement renders, and what compare says of it (None: nothing to say).
     A film whose reconstruction filter is wider than a box (Mitsuba's default ``gaussian``, radius 2; ``tent``,
@@ -624,6 +633,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           "shape with an interior medium (before any other surface); "
                           + (f"the {inside}" if inside else "point the sensor's to_world at the medium, or move "
                              "its shape into the view"))
+    varying = [g.shape_id or "(no id)" for g in grids if g.albedo is None and _albedo_max(g.medium) != 0.0]
+    if varying:  # raycast renders it absorption only, volpath scatters: different images in every medium pixel
+        raise OptionError(
+            f"compare: the medium of {', '.join(map(repr, varying))} has an albedo that is not a constant (a "
+            "volume, e.g. a gridvolume): raycast renders it absorption only (it warns so) while volpath scatters "
+            "by it, so the two render different images and compare would FAIL whatever raycast does (measured "
+            "p(regions) 2e-155 on a fog cube whose albedo grid is 0.8 everywhere); give the medium a constant "
+            "albedo to compare (<rgb name=\"albedo\" value=\"0.8\"/>, or 0 for absorption only)")
     if all(g.scale * float(np.max(g.data, initial=0.0)) <= 0.0 for g in grids):  # nothing attenuates or scatters
         said = ", ".join(f"{g.shape_id or '(no id)'!r}: scale {g.scale:g}, largest sigma_t "
                          f"{float(np.max(g.data, initial=0.0)):g}" for g in grids)
