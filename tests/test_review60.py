@@ -159,9 +159,9 @@ def test_compare_leaves_out_the_pixels_of_a_floor_raycast_does_not_draw(tmp_path
     the agreement tested those pixels too and said ``FAIL: raycast and volpath disagree`` (p(regions) 1e-163,
     max|t| 138), blaming raycast for the scene. Now the pixels whose rays meet the floor are left out with a
     NOTE naming it (115 of 256; compare.json's ``undrawn_shapes``) and the 81 others that vary agree
-    (max|t| 3.4); with a scattering
-    medium (albedo 0.5, where the floor also blocks the light volpath scatters, in every pixel) compare
-    refuses before rendering, naming the shape."""
+    (max|t| 3.4); with a scattering medium (albedo 0.5) under the sky, which the floor hides from below in
+    every pixel, compare refuses before rendering, naming the shape; under a sun it refuses only where the
+    floor shadows the medium (:func:`undrawn_shadows`: lit from below, not from above)."""
     import pytest
     from test_review44 import _xml
 
@@ -178,8 +178,19 @@ def test_compare_leaves_out_the_pixels_of_a_floor_raycast_does_not_draw(tmp_path
     assert r["undrawn_shapes"]["shapes"] == ["floor"] and 64 <= r["undrawn_shapes"]["pixels"] <= 192, r
     assert any(s.startswith("NOTE") and "'floor'" in s and "volpath draws" in s for s in said), said
     path.write_text(text.replace('<rgb name="albedo" value="0"/>', '<rgb name="albedo" value="0.5"/>'))
-    with pytest.raises(OptionError, match=r"'floor' \(Rectangle\).*raycast draws media only"):
+    with pytest.raises(OptionError, match=r"'floor' \(Rectangle\).*raycast draws media only.*environment's"):
         run_compare(str(path), str(tmp_path / "out2"), res=16, quick=True, progress=lambda s: None)
+    # a sun: refused only where the floor shadows the medium (lit from below), not lit from above
+    from rcq.analysis.compare import _raycast, undrawn_shadows
+    from rcq.io.scene import load_scene_with
+
+    for down, blocks in ((-1, False), (1, True)):
+        sun = (f'<emitter type="directional"><vector name="direction" x="0.3" y="{down}" z="0.2"/>'
+               '<rgb name="irradiance" value="2"/></emitter>')
+        path.write_text(text.replace('<rgb name="albedo" value="0"/>', '<rgb name="albedo" value="0.5"/>')
+                        .replace('<emitter type="constant"><rgb name="radiance" value="1"/></emitter>', sun))
+        scene = load_scene_with(str(path), {}, size=16)
+        assert undrawn_shadows(scene, _raycast(16.0).renderer.grids(scene)) is blocks, down
 
 
 def test_compare_refuses_a_medium_without_extinction(tmp_path):

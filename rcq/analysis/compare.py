@@ -348,6 +348,48 @@ def undrawn_pixels(scene, sub: int | None = None, max_hits: int = 16) -> tuple:
     return _filter_reach(hit, sub, float(scene.sensors()[0].film().rfilter().radius()), cracks=False), names
 
 
+def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = 16) -> bool:
+    """Whether a shape that is no medium's boundary can block the light volpath scatters in a medium: always
+    with an environment emitter (the shape hides part of its sphere of directions from the medium), else
+    where a shadow ray from one of ``n``^3 points of a scattering volume's box to a delta light (walked through
+    the media's shapes) meets such a shape first. (A floor under a cloud lit from above blocks nothing.)"""
+    from rcq.march.lights import scene_lights
+
+    if scene.environment() is not None:
+        return True
+    u = (np.arange(n) + 0.5) / n
+    pts = []
+    for g in grids:
+        if g.albedo:
+            cube = np.array([[x, y, z, 1.0] for x in u for y in u for z in u])
+            pts.append((cube @ g.to_world.T)[:, :3])
+    if not pts:
+        return False
+    p = np.concatenate(pts)
+    for light in scene_lights(scene, "scattering"):
+        if light.kind == "directional":
+            d = np.broadcast_to(-np.array(light.vector, np.float64), p.shape)
+            far = np.full(len(p), np.inf)
+        else:
+            d = np.array(light.vector, np.float64) - p
+            far = np.linalg.norm(d, axis=1)
+        d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
+        ray = mi.Ray3f(mi.Point3f(*(mi.Float(p[:, i].astype(np.float32)) for i in range(3))),
+                       mi.Vector3f(*(mi.Float(d[:, i].astype(np.float32)) for i in range(3))))
+        ray.maxt = mi.Float(np.minimum(far, 3.4e38).astype(np.float32))
+        live, blocked = mi.Bool(True), mi.Bool(False)
+        for _ in range(max_hits):
+            si = scene.ray_intersect(ray, live)
+            blocked |= live & si.is_valid() & ~si.shape.is_medium_transition()
+            live &= si.is_valid() & si.shape.is_medium_transition()
+            t_left = ray.maxt - si.t
+            ray = si.spawn_ray(ray.d)
+            ray.maxt = dr.maximum(t_left, 0.0)
+        if bool(dr.any(blocked)):
+            return True
+    return False
+
+
 def _filter_reach(hit: np.ndarray, sub: int, radius: float, cracks: bool = True) -> np.ndarray:
     """The (H, W) pixels that the film's samples at the escaping probe rays ``hit`` (H sub, W sub) reach.
     Mitsuba splats each sample into every pixel whose centre lies within the reconstruction filter's
@@ -676,13 +718,15 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     scattering = albedo > 0
     # surfaces raycast does not draw (a floor, a mesh): volpath draws them, in the pixels whose rays meet them
     undrawn_all = undrawn_shapes(scene)
-    if undrawn_all and scattering:
+    if undrawn_all and scattering and undrawn_shadows(scene, grids):
         raise OptionError(
             f"compare: the scene has {len(undrawn_all)} shape(s) that are no medium's boundary "
             f"({', '.join(undrawn_all[:6])}): raycast draws media only, volpath draws them, and in a scattering "
-            f"medium (albedo {albedo:g}) they also block and reflect the light that volpath scatters, in every "
-            "pixel: the two render different scenes and compare would FAIL whatever raycast does; remove them "
-            "from the scene (or a copy of it) to compare the medium")
+            f"medium (albedo {albedo:g}) they also block light that volpath scatters ("
+            + ("the environment's, from some directions" if scene.environment() is not None else
+               "shadow rays from the medium to a light meet them")
+            + "), in pixels throughout the medium: the two render different scenes and compare would FAIL "
+            "whatever raycast does; remove them from the scene (or a copy of it) to compare the medium")
     undrawn, undrawn_names = undrawn_pixels(agree_scene) if undrawn_all else (np.zeros_like(mask), [])
     undrawn_own = undrawn if agree_scene is scene or not undrawn_all else undrawn_pixels(scene)[0]
     if undrawn.any() and not (mask & ~escapes & ~undrawn).any():
