@@ -62,6 +62,7 @@ from rcq.analysis.stats import agreement
 from rcq.errors import OptionError
 from rcq.io import images as io
 from rcq.io.scene import load_scene_with, render
+from rcq.volume.grid import undrawn_shapes
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 SPP_SWEEP = (4, 16, 64, 256, 1024)
@@ -107,6 +108,68 @@ def sample_bound(scene, grid) -> float:
                 E += max(light.color) / max(r * r, 1e-4)
         bound += grid.albedo_max * p_max * E
     return max(bound, 1e-6)
+
+
+def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
+    """:func:`sample_bound` per pixel (H, W): at ``max_depth = 2`` volpath's one scattering vertex lies on the
+    pixel's camera ray, so a point (or spot) light's irradiance there is at most its intensity over the squared
+    distance from the light to the pixel's rays (the least over ``sub`` x ``sub`` probe rays, less the probe
+    spacing at that depth) or to the volume's box, whichever is farther. To the box alone (:func:`sample_bound`),
+    a light inside the box gave distance 0 (capped at 0.01) and every pixel a floor of 1e4 x the light's
+    intensity: a point light of intensity 1 inside a fog cube (16x16, --quick) had a floor of 1.66 on pixels of
+    0.012, 140 times their noise, max|t| 0.16, and only the image mean could fail. Directional lights and the
+    environment as :func:`sample_bound`."""
+    from rcq.march.lights import scene_lights
+    from rcq.renderer import environment_bound
+
+    lights = scene_lights(scene, "scattering")
+    W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
+    bound = np.full((H, W), environment_bound(scene), np.float64)
+    if not any(g.albedo for g in grids):
+        return np.maximum(bound, 1e-6)
+    if sub is None:  # 4 x 4 probe rays a pixel, fewer for large films: at most about 2^20 rays (25 MB an array)
+        sub = max(1, min(4, int(math.sqrt(2**20 / max(W * H, 1)))))
+    ray, W, H, sub = _camera_rays(scene, sub)
+    o = np.stack([np.asarray(c, np.float64) for c in (ray.o.x, ray.o.y, ray.o.z)], axis=-1)
+    d = np.stack([np.asarray(c, np.float64) for c in (ray.d.x, ray.d.y, ray.d.z)], axis=-1)
+    n = H * sub * W * sub
+    o, d = np.broadcast_to(o, (n, 3)).reshape(H * sub, W * sub, 3), np.broadcast_to(d, (n, 3)).reshape(
+        H * sub, W * sub, 3)
+
+    def spread(a):  # the largest step between neighbouring probe rays (a pixel's rays lie within it of one)
+        out = np.zeros(a.shape[:2])
+        for axis in (0, 1):
+            if a.shape[axis] > 1:
+                step = np.linalg.norm(np.diff(a, axis=axis), axis=-1)
+                pad = [(0, 0), (0, 0)]
+                pad[axis] = (0, 1)
+                out = np.maximum(out, np.maximum(np.pad(step, pad, mode="edge"),
+                                                 np.pad(step, [(b, a_) for a_, b in pad], mode="edge")))
+        return out
+
+    do, dd = spread(o), spread(d)
+    for g in grids:
+        if not g.albedo:
+            continue
+        gg = abs(g.phase_g or 0.0)
+        p_max = (1 + gg) / (4 * math.pi * (1 - gg) ** 2)
+        corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ g.to_world.T
+        lo, hi = corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
+        E = np.zeros((H * sub, W * sub))
+        for light in lights:
+            if light.kind == "directional":
+                E += max(light.color)
+                continue
+            pos = np.array(light.vector, np.float64)
+            q = pos - o
+            t = np.maximum(np.einsum("ijk,ijk->ij", q, d), 0.0)
+            r = np.linalg.norm(q - t[..., None] * d, axis=-1) - (do + t * dd)
+            # the vertex is on the ray and in the volume's box: the farther of the two distances bounds it
+            r = np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi)))
+            E += max(light.color) / np.maximum(r, 1e-2) ** 2
+        E = E.reshape(H, sub, W, sub).max(axis=(1, 3))
+        bound = np.maximum(bound, environment_bound(scene) + g.albedo * p_max * E)
+    return np.maximum(bound, 1e-6)
 
 
 def film_srgb(scene):
@@ -261,7 +324,73 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = 16):
     return _filter_reach(hit, sub, float(sensor.film().rfilter().radius())), names
 
 
-def _filter_reach(hit: np.ndarray, sub: int, radius: float) -> np.ndarray:
+def undrawn_pixels(scene, sub: int | None = None, max_hits: int = 16) -> tuple:
+    """``(pixels (H, W), names)``: the pixels some of whose camera rays meet a shape that is no medium's
+    boundary (a floor, a mesh, an area light's shape; :func:`rcq.volume.grid.undrawn_shapes`), walking through
+    the media's shapes, with every pixel those samples reach through the film's filter, and the shapes' ids.
+    volpath draws such a surface there (and behind the medium), raycast draws media only and sees the
+    environment through it: the two render different images in those pixels, because of the scene."""
+    ray, W, H, sub = _camera_rays(scene, sub)
+    live, met = mi.Bool(True), mi.Bool(False)
+    shapes = [sh for sh in scene.shapes() if not sh.is_medium_transition()]
+    which = mi.Int32(-1)
+    for _ in range(max_hits):
+        si = scene.ray_intersect(ray, live)
+        other = live & si.is_valid() & ~si.shape.is_medium_transition()
+        met |= other
+        for i, sh in enumerate(shapes):
+            which = dr.select(other & (si.shape == mi.ShapePtr(sh)), i, which)
+        live &= si.is_valid() & si.shape.is_medium_transition()
+        ray = si.spawn_ray(ray.d)
+    seen = sorted({int(i) for i in np.unique(np.array(which)) if i >= 0})
+    names = [shapes[i].id() or f"({shapes[i].class_name()})" for i in seen]
+    hit = np.broadcast_to(np.array(met, bool), (H * sub * W * sub,)).reshape(H * sub, W * sub)
+    return _filter_reach(hit, sub, float(scene.sensors()[0].film().rfilter().radius()), cracks=False), names
+
+
+def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = 16) -> bool:
+    """Whether a shape that is no medium's boundary can block the light volpath scatters in a medium: always
+    with an environment emitter (the shape hides part of its sphere of directions from the medium), else
+    where a shadow ray from one of ``n``^3 points of a scattering volume's box to a delta light (walked through
+    the media's shapes) meets such a shape first. (A floor under a cloud lit from above blocks nothing.)"""
+    from rcq.march.lights import scene_lights
+
+    if scene.environment() is not None:
+        return True
+    u = (np.arange(n) + 0.5) / n
+    pts = []
+    for g in grids:
+        if g.albedo:
+            cube = np.array([[x, y, z, 1.0] for x in u for y in u for z in u])
+            pts.append((cube @ g.to_world.T)[:, :3])
+    if not pts:
+        return False
+    p = np.concatenate(pts)
+    for light in scene_lights(scene, "scattering"):
+        if light.kind == "directional":
+            d = np.broadcast_to(-np.array(light.vector, np.float64), p.shape)
+            far = np.full(len(p), np.inf)
+        else:
+            d = np.array(light.vector, np.float64) - p
+            far = np.linalg.norm(d, axis=1)
+        d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
+        ray = mi.Ray3f(mi.Point3f(*(mi.Float(p[:, i].astype(np.float32)) for i in range(3))),
+                       mi.Vector3f(*(mi.Float(d[:, i].astype(np.float32)) for i in range(3))))
+        ray.maxt = mi.Float(np.minimum(far, 3.4e38).astype(np.float32))
+        live, blocked = mi.Bool(True), mi.Bool(False)
+        for _ in range(max_hits):
+            si = scene.ray_intersect(ray, live)
+            blocked |= live & si.is_valid() & ~si.shape.is_medium_transition()
+            live &= si.is_valid() & si.shape.is_medium_transition()
+            t_left = ray.maxt - si.t
+            ray = si.spawn_ray(ray.d)
+            ray.maxt = dr.maximum(t_left, 0.0)
+        if bool(dr.any(blocked)):
+            return True
+    return False
+
+
+def _filter_reach(hit: np.ndarray, sub: int, radius: float, cracks: bool = True) -> np.ndarray:
     """The (H, W) pixels that the film's samples at the escaping probe rays ``hit`` (H sub, W sub) reach.
     Mitsuba splats each sample into every pixel whose centre lies within the reconstruction filter's
     ``radius`` (in pixels, per axis) of it: Mitsuba's default ``gaussian`` (radius 2) spreads an escaping
@@ -272,8 +401,8 @@ def _filter_reach(hit: np.ndarray, sub: int, radius: float) -> np.ndarray:
     cube, 0 elsewhere). So a probe ray reaches the pixels within ``radius`` plus one probe spacing (where the
     escaping region may extend unseen) of it. A probe ray none of whose eight neighbours escapes is a ray
     through a crack between a mesh's triangles (one of 16 x 16 x 16 rays from inside a cube), which volpath's
-    own samples do not meet: left out."""
-    if sub > 1 and hit.any():
+    own samples do not meet: left out (``cracks=False``: kept, a thin surface's rays)."""
+    if sub > 1 and cracks and hit.any():
         p = np.pad(hit, 1)
         near = np.zeros_like(hit)
         for dy in (-1, 0, 1):
@@ -327,6 +456,32 @@ def pixel_correlation(rfilter, step: float = 1 / 512) -> tuple | None:
     w = np.asarray(rfilter.eval(mi.Float(x.astype(np.float32))), dtype=np.float64)
     a = [float(np.sum(w * np.interp(x - d, x, w, left=0.0, right=0.0))) for d in range(int(math.ceil(2 * r)) + 1)]
     return tuple(v / a[0] for v in a) if a[0] > 0 else None
+
+
+def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independent: bool):
+    """``(scene, line)``: the scene the agreement renders, and what compare says of it (None: nothing to say).
+    A film whose reconstruction filter is wider than a box (Mitsuba's default ``gaussian``, radius 2; ``tent``,
+    ``mitchell``, ...) splats each sample into the pixels within its radius: where volpath's escaping samples
+    are 0 (:func:`volpath_escapes`) every pixel they reach had to be left out (13 of 576 pixels kept of a 24x24
+    view from z = 6 of a cube whose medium the sensor names), and neighbouring pixels' noise is correlated. The
+    agreement renders a copy of the scene whose films have ``<rfilter type="box"/>`` (the same expectation, the
+    pixel's own area, in both renderers), where a sample reaches its own pixel alone; the speed rows keep the
+    scene's filter. Where the film is not in the scene file (an included file) the scene's filter is kept."""
+    rf = scene.sensors()[0].film().rfilter()
+    if rf.class_name() == "BoxFilter":
+        return scene, None
+    name = {"GaussianFilter": "gaussian", "TentFilter": "tent", "MitchellNetravaliFilter": "mitchell",
+            "CatmullRomFilter": "catmullrom", "LanczosSincFilter": "lanczos"}.get(rf.class_name(), rf.class_name())
+    boxed = load_scene_with(scene_path, defines, size=res, independent_sampler=independent, box_filter=True)
+    if boxed.sensors()[0].film().rfilter().class_name() != "BoxFilter":
+        return scene, (f"compare: the film's reconstruction filter ({name}, radius {float(rf.radius()):g} pixels) "
+                       "is kept for the agreement (its film is not in the scene file to give a box filter): "
+                       "neighbouring pixels' noise is correlated, and volpath's escaping samples reach the "
+                       "pixels within its radius")
+    return boxed, (f"compare: the agreement renders the film with a box reconstruction filter in place of the "
+                   f"scene's {name} (radius {float(rf.radius()):g} pixels): each sample reaches its own pixel "
+                   "alone (independent pixels; where volpath's camera rays escape a medium, only their own "
+                   "pixels are left out); the speed rows render the scene's own filter")
 
 
 def escapes_line(n: int, of: int, names) -> str:
@@ -465,7 +620,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     defines = {k: str(v) for k, v in (defines or {}).items()}
     scene = load_scene_with(scene_path, defines, size=res)  # the film set directly where no res default
     sampler = scene.sensors()[0].sampler().class_name() if scene.sensors() else "IndependentSampler"
-    if sampler != "IndependentSampler":
+    independent = sampler != "IndependentSampler"
+    if independent:
         # Mitsuba 3.9.1's stratified and ldsampler correlate the dimensions of a sample (stratified: adjacent
         # next_1d draws at r = -0.02; ldsampler: five draws all below 0.3 at 0.4 times the independent rate), and
         # volpath's delta tracking, which draws one dimension per collision, is biased under them (absorb.xml
@@ -496,6 +652,9 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         raise OptionError(f"{exc}. --raycast tf={raycast_options['tf']} sets the agreement check's raycast "
                           "only (the speed rows sweep f on the scene's own): set tf in the scene file (its "
                           "<string name=\"tf\" value=\"none\"/>, without the tf_* and shading options)") from None
+    agree_scene, filter_line = box_filter_scene(scene, scene_path, defines, res, independent)
+    if filter_line:
+        progress(filter_line)
     to_rgb = film_srgb(scene)  # an xyz film's X, Y, Z as linear sRGB: every number and FLIP below in sRGB
     # the agreement checks the scene's own raycast (its XML options; f = 16 and no early termination where
     # it sets neither), with --raycast on top
@@ -516,6 +675,12 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           "shape with an interior medium (before any other surface); "
                           + (f"the {inside}" if inside else "point the sensor's to_world at the medium, or move "
                              "its shape into the view"))
+    if all(g.scale * float(np.max(g.data, initial=0.0)) <= 0.0 for g in grids):  # nothing attenuates or scatters
+        said = ", ".join(f"{g.shape_id or '(no id)'!r}: scale {g.scale:g}, largest sigma_t "
+                         f"{float(np.max(g.data, initial=0.0)):g}" for g in grids)
+        raise OptionError(f"compare: no medium has any extinction ({said}): raycast and volpath both render the "
+                          "environment exactly, and the test would PASS on 0 values whatever raycast does; give "
+                          "the medium a positive scale and sigma_t")
     outside = sensor_medium_outside(scene)
     sensor = scene.sensors()[0]
     if outside is not None and sensor.get_medium().is_homogeneous():  # no agreement to test: different scenes
@@ -527,7 +692,10 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
             f"against 0.743) and compare would FAIL whatever raycast does; remove <ref id=\"{outside}\" "
             "name=\"medium\"/> from the sensor if the camera is not in the medium, or put the camera inside a "
             "shape that holds it")
-    escapes, escaped_media = volpath_escapes(scene)
+    # the pixels volpath's escaping samples reach: under the agreement's box filter (their own pixels), and
+    # under the scene's filter for the speed rows, which render the scene as it is
+    escapes, escaped_media = volpath_escapes(agree_scene)
+    escapes_own = escapes if agree_scene is scene else volpath_escapes(scene)[0]
     if not (mask & ~escapes).any():  # the test would pass on the background alone
         raise OptionError(
             f"compare: every pixel that sees a medium is left out of the agreement, so nothing would be tested: "
@@ -540,6 +708,24 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                       and (sh.exterior_medium().id() or "") in escaped_media))
     albedo = max(g.albedo_max for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
+    # surfaces raycast does not draw (a floor, a mesh): volpath draws them, in the pixels whose rays meet them
+    undrawn_all = undrawn_shapes(scene)
+    if undrawn_all and scattering and undrawn_shadows(scene, grids):
+        raise OptionError(
+            f"compare: the scene has {len(undrawn_all)} shape(s) that are no medium's boundary "
+            f"({', '.join(undrawn_all[:6])}): raycast draws media only, volpath draws them, and in a scattering "
+            f"medium (albedo {albedo:g}) they also block light that volpath scatters ("
+            + ("the environment's, from some directions" if scene.environment() is not None else
+               "shadow rays from the medium to a light meet them")
+            + "), in pixels throughout the medium: the two render different scenes and compare would FAIL "
+            "whatever raycast does; remove them from the scene (or a copy of it) to compare the medium")
+    undrawn, undrawn_names = undrawn_pixels(agree_scene) if undrawn_all else (np.zeros_like(mask), [])
+    undrawn_own = undrawn if agree_scene is scene or not undrawn_all else undrawn_pixels(scene)[0]
+    if undrawn.any() and not (mask & ~escapes & ~undrawn).any():
+        raise OptionError(
+            f"compare: every pixel that sees a medium also sees a shape raycast does not draw "
+            f"({', '.join(map(repr, undrawn_names))}; volpath draws it), so nothing would be tested; remove it "
+            "from the scene (or a copy of it) to compare the medium")
     max_depth = 2 if scattering else -1
     hide = bool(probe.renderer.options.hide_emitters)  # volpath leaves the sky out too
     volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth, "hide_emitters": hide})
@@ -561,10 +747,10 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     if "XYZ" in result["colour_space"]:
         progress(f"an xyz film: every image in {result['colour_space']}, as rcq render shows it")
     progress(f"agreement: volpath {B_vp} x {spp_vp} spp and raycast 4 x 32 spp at {W}x{H} ...")
-    vp = to_rgb(render_batches(scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000, tick=tick))
-    rc = to_rgb(render_batches(scene, probe, batches=4, spp=32, seed0=0, tick=tick))
+    vp = to_rgb(render_batches(agree_scene, volpath, batches=B_vp, spp=spp_vp, seed0=10_000, tick=tick))
+    rc = to_rgb(render_batches(agree_scene, probe, batches=4, spp=32, seed0=0, tick=tick))
     # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds
-    floor = max(sample_bound(scene, g) for g in grids) / (B_vp * spp_vp)
+    floor = sample_bound_image(agree_scene, grids) / (B_vp * spp_vp)  # per pixel: the light's distance to its rays
     if escapes.any():  # volpath's 0 there is its own (volpath_escapes): both sides set to 0, left out of the test
         progress(escapes_line(int(escapes.sum()), int(escapes.size), escaped_media))
         result["volpath_escapes"] = {"pixels": int(escapes.sum()), "media": escaped_media}
@@ -572,14 +758,25 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         rc_t[:, escapes], vp_t[:, escapes] = 0.0, 0.0
     else:
         rc_t, vp_t = rc, vp
+    if undrawn.any():  # the scene's own difference (undrawn_pixels): both sides set to 0, left out of the test
+        progress(f"NOTE: {int(undrawn.sum())} of {undrawn.size} pixels left out of the agreement: their camera rays "
+                 f"meet {', '.join(map(repr, undrawn_names))}, a shape that is no medium's boundary, which volpath "
+                 "draws and raycast does not (it draws media only and sees the environment through it)")
+        result["undrawn_shapes"] = {"pixels": int(undrawn.sum()), "shapes": undrawn_names}
+        rc_t, vp_t = rc_t.copy(), vp_t.copy()
+        rc_t[:, undrawn], vp_t[:, undrawn] = 0.0, 0.0
     if outside is not None:  # a heterogeneous one (a homogeneous one is refused above)
         result["volpath_sensor_medium_outside"] = outside
         progress(f"NOTE: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "
                  "is unbiased where its rays meet the shape; "
-                 + ("the pixels its escaping samples reach (the film's filter spreads each over its radius) are "
-                    "left out above" if escapes.any() else "its rays that miss it see the environment, as "
-                    "raycast's do") + "; remove the sensor's medium if the camera is not in it")
-    rho = pixel_correlation(scene.sensors()[0].film().rfilter())
+                 + ("the pixels its escaping samples reach (the film's filter spreads each over its radius; "
+                    "a box filter's, its own pixel) are left out above" if escapes.any()
+                    else "its rays that miss it see the environment, as raycast's do")
+                 + "; remove the sensor's medium if the camera is not in it")
+    if filter_line:
+        result["agreement_rfilter"] = {"scene": scene.sensors()[0].film().rfilter().class_name(),
+                                       "agreement": agree_scene.sensors()[0].film().rfilter().class_name()}
+    rho = pixel_correlation(agree_scene.sensors()[0].film().rfilter())
     verdict, t_img = agreement(rc_t, vp_t, alpha=0.01, floor=floor, rho=rho)
     t_image_plot(t_img, put("t_image.png"), str(verdict))
     result["agreement"] = verdict.to_dict()
@@ -590,14 +787,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         opts_text += f"; from the scene: {', '.join(own)}"
     progress(f"agreement raycast ({opts_text}) vs volpath (max_depth={max_depth}, {B_vp}x{spp_vp} spp): "
              f"{verdict}")
-    result["offsets"] = offset_check(scene, grids, rc, vp, floor)  # every medium's offsets
+    result["offsets"] = offset_check(agree_scene, grids, rc, vp, floor)  # every medium's offsets
     progress(describe_offsets(result["offsets"]))
     if scattering and scene.environment() is not None and probe.renderer.options.env_samples > 0:
         no_env = mi.load_dict({"type": "raycast"})
         no_env.renderer.options = probe.renderer.options.with_(env_samples=0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "env_samples=0 leaves the term out": that is the point here
-            without = to_rgb(render_batches(scene, no_env, batches=2, spp=32, seed0=0))
+            without = to_rgb(render_batches(agree_scene, no_env, batches=2, spp=32, seed0=0))
         total = float(rc.mean())
         result["environment_scattering"] = {
             "env_samples": probe.renderer.options.env_samples, "mean_with": total,
@@ -644,9 +841,10 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     for spp in spp_sweep:
         img, sec, comp = _timed(scene, volpath, spp, 0)
         img = to_rgb(img)
-        if escapes.any():  # volpath's own 0 there (volpath_escapes): its error measured elsewhere
+        other = escapes_own | undrawn_own  # volpath's own 0, or surfaces it draws: its error measured elsewhere
+        if other.any():
             img = np.array(img, copy=True)
-            img[escapes] = np.asarray(reference(spp, f_ref, False))[escapes]
+            img[other] = np.asarray(reference(spp, f_ref, False))[other]
         bar.update(2)
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp, f_ref, False)),
@@ -699,7 +897,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
 
     # 3. multiple scattering left out
     if scattering:
-        full = io.colour(to_rgb(render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1,
+        full = io.colour(to_rgb(render(agree_scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1,
                                                                        "hide_emitters": hide}),
                                        spp=spp_vp * (2 if quick else 4), seed=77)))  # an rgba film's alpha: no light
         tick()
