@@ -16,20 +16,23 @@ with :math:`s(u) = s_f + u(s_b - s_f)`. The table holds
 :math:`(C_r, C_g, C_b, \alpha = 1 - e^{-\tau})` on an N x N grid of
 :math:`(s_f, s_b)` over the data's value range and is looked up bilinearly.
 
-**Construction** (accurate quadrature, in Dr.Jit): each entry is a ray march
-of M = 64 sub-segments over the linear value profile, sampled at
-sub-segment midpoints and composited exactly (each sub-segment's
-:math:`T_j (1 - e^{-\tau_j}) c_j`). On a piece
-where the TF is smooth this is the midpoint rule for the inner and outer
-integrals, error :math:`O((\ell/M)^2)`; at a kink of a piecewise-linear TF
-the error per kink is :math:`O((\ell/M)^2)` too, and at a jump of a window
-TF (a discontinuity of :math:`\kappa c`) at most the jump times the length of
-one sub-segment, :math:`\le \Delta(\kappa c)\,\ell/M` in C and
-:math:`\le \Delta\kappa\,\ell/M` in :math:`\tau`. The table is rebuilt only
-when the TF, the step or the resolution changes. Measured (tests): against
-a float64 integration, 1e-4 to 3e-4 at M = 64 and second-order convergence
-for piecewise-linear TFs; about 0.03 (f = 0.5) to 0.016 (f = 1) at M = 64
-and first order for a window TF, whose jumps dominate.
+**Construction** (in Dr.Jit, float32): for a linear or window TF each entry's
+[0, 1] is cut at M = 64 uniform points and where the value crosses one of the
+TF's breaks (control points, a window's ends), so alpha and colour are affine
+on every piece (their ends extrapolated from the piece's quarter points, which
+lie inside it). A piece's optical depth is in closed form (the mean of
+:math:`-\ln w` for w = 1 - alpha linear, :func:`_mean_neg_log1m`); its colour
+by parts, :math:`e^{-\tau_a} c_a - e^{-\tau_b} c_b + (c_b - c_a) S`, with S
+the mean transmittance over the piece by 4-point Gauss-Legendre
+(:func:`_mean_transmittance`). Before (64 midpoint sub-segments, still used
+for other TFs, e.g. a differentiated one's arrays) the table was first order
+where a sub-segment held a steep ramp or turned opaque, and a control point
+rounded to a sub-segment's wrong side bent it: measured against the float64
+twin (:func:`~rcq.march.march_ref.preintegral_ref`), up to 0.43 in colour for
+a red-to-green ramp 1e-6 wide at an opacity unit of 1e-6 (now 0.013), 0.03
+for it at f = 0.5 (now 2e-5), 0.016 for a window (now 2e-6) and 1e-4 to 3e-4
+for smooth TFs (now 2e-5; ``tests/test_review66.py``). The table is rebuilt
+only when the TF, the step or the resolution changes.
 
 Segments shorter than the step (the last one, and the first with jitter)
 are not in the table: they take the entry of their own end values (a whole
@@ -51,8 +54,145 @@ import numpy as np
 from rcq.optics.opacity import neg_log1m, one_minus_exp
 
 
-@dr.syntax
 def build_table(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
+    """(n, n, 4) TensorXf: (C_r, C_g, C_b, alpha) for s_f (rows) x s_b (columns)."""
+    from rcq.optics.transfer import LinearTF, WindowTF
+
+    if type(tf) in (LinearTF, WindowTF):
+        return _build_table_pieces(tf, lo, hi, n, length_over_h, substeps)
+    return _build_table_midpoint(tf, lo, hi, n, length_over_h, substeps)
+
+
+@dr.syntax
+def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
+    """:func:`build_table` for a linear or window TF: the pieces between the uniform cuts and the TF's
+    breaks, each in closed form (see the module docstring)."""
+    from rcq.optics.transfer import WindowTF
+
+    idx = dr.arange(mi.UInt32, n * n)
+    i, j = idx // n, idx % n
+    # the data's range and the step as opaque values (kernel inputs, not literals): new data (a density
+    # fit) or a new f (params.update()) reuse the compiled kernel; the same float32 values as literals
+    op = lambda v: dr.opaque(mi.Float, v)  # noqa: E731
+    step = op((hi - lo) / max(n - 1, 1))
+    lo_f = op(lo)
+    s_f = lo_f + mi.Float(i) * step
+    s_b = lo_f + mi.Float(j) * step
+    d = s_b - s_f
+    classify = tf.eval  # a callable: the TF dataclass itself must not enter the loop
+    window = type(tf) is WindowTF
+    # the TF's breaks (float32, as its eval compares with them), where alpha and colour stop being affine
+    x = (np.array([tf.lo, tf.hi]) if window else tf.points[:, 0]).astype(np.float32)
+    K = len(x)
+    X = mi.Float(x)
+    lam = dr.opaque(mi.Float, length_over_h)
+    inv_m = 1.0 / substeps
+    first, end = _substeps_to_take(tf, s_f, s_b, substeps)
+    u = mi.Float(first) * inv_m
+    u_end = mi.Float(end) * inv_m
+    k = mi.UInt32(first) + 1  # the next uniform cut, k / M
+    ib = dr.select(d == 0.0, mi.UInt32(K), mi.UInt32(0))  # the next break in ray order (none: a constant entry)
+    rising = d > 0.0
+    tau = dr.zeros(mi.Float, n * n)
+    T = dr.full(mi.Float, 1.0, n * n)
+    C = dr.zeros(mi.Color3f, n * n)
+    while u < u_end:
+        u_cut = mi.Float(k) * inv_m
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
+        u_next = dr.maximum(dr.minimum(dr.minimum(u_cut, u_brk), u_end), u)
+        # the piece's ends from its quarter points (inside it: a steep TF's value at a break, rounded to the
+        # wrong side, would bend a whole piece), extrapolated: alpha and colour are affine on the piece
+        c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
+        c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
+        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+        a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+        width = u_next - u
+        dtau = dr.select(width > 0.0, lam * width * _mean_neg_log1m(a_a, a_b), 0.0)
+        if dr.hint(window, mode='scalar'):  # opacity constant on the piece: S = (1 - e^{-x})/x
+            S = (1.0 - dr.exp(-dtau)) / dr.select(dtau > 0.0, dtau, 1.0)
+        else:
+            S = _mean_transmittance(lam * width, a_a, a_b)
+        w_a, w_b, scale, e = _piece_weights(dtau, S)
+        C += T * (scale * (w_a * c_a + w_b * c_b))
+        T *= e
+        tau += dtau
+        k = dr.select(u_cut <= u_next, k + 1, k)
+        ib = dr.select(u_brk <= u_next, ib + 1, ib)
+        u = u_next
+    flat = dr.zeros(mi.Float, n * n * 4)
+    for c, val in enumerate((C[0], C[1], C[2], one_minus_exp(mi.Float(dr.minimum(tau, 1e30))))):
+        dr.scatter(flat, val, idx * 4 + c)
+    return mi.TensorXf(flat, shape=(n, n, 4))
+
+
+def _mean_neg_log1m(a_a, a_b):
+    r"""The mean of :math:`-\ln(1 - \alpha)` over alpha running linearly from ``a_a`` to ``a_b`` (opacities
+    in [0, 1]): with w = 1 - alpha, :math:`1 - (w_b\ln w_b - w_a\ln w_a)/(w_b - w_a)` (:math:`0\ln 0 = 0`);
+    where the ends nearly agree, with the mean opacity m and :math:`r = (w_b - w_a)/(w_a + w_b)`, the series
+    :math:`-\ln(1 - m) + r^2/6 + r^4/20 + r^6/42 + r^8/72` (:math:`|r| < 0.1`: the omitted terms below
+    :math:`10^{-12}` relatively; small opacities keep their relative accuracy through
+    :func:`~rcq.optics.opacity.neg_log1m`). Elsewhere :math:`|w_b - w_a| \ge 0.1 (w_a + w_b)` bounds the
+    float32 cancellation to a few 1e-7 relatively. Both ends opaque: +inf."""
+    aa, ab = dr.clip(a_a, 0.0, 1.0), dr.clip(a_b, 0.0, 1.0)
+    wa, wb = 1.0 - aa, 1.0 - ab
+    s = wa + wb
+    r = dr.select(s > 0.0, (aa - ab) / dr.select(s > 0.0, s, 1.0), 0.0)
+    r2 = r * r
+    series = neg_log1m(0.5 * (aa + ab)) + r2 * (1.0 / 6.0 + r2 * (1.0 / 20.0 + r2 * (1.0 / 42.0 + r2 / 72.0)))
+    xlx = lambda w: dr.select(w > 0.0, w * dr.log(dr.select(w > 0.0, w, 1.0)), 0.0)  # noqa: E731
+    direct = 1.0 - (xlx(wb) - xlx(wa)) / dr.select(wb != wa, wb - wa, 1.0)
+    return dr.select(s <= 0.0, dr.inf, dr.select(dr.abs(r) < 0.1, series, direct))
+
+
+def _mean_transmittance(lw, a_a, a_b, nodes: int = 4):
+    r"""S, the mean of :math:`e^{-\tau(t)}/e^{-\tau(0)}` over a piece (t in [0, 1]) whose opacity runs
+    linearly from ``a_a`` to ``a_b``, ``lw`` its length in opacity units, by Gauss-Legendre in float32 (S
+    enters the colour only, where :func:`_piece_weights` takes it: above an optical depth of 1e-2). With w
+    = 1 - alpha, :math:`\tau(t) = lw\,(t - (w_t\ln w_t - w_a\ln w_a)/(w_b - w_a))`; where the ends nearly
+    agree (:math:`|w_t - w_a| < 0.1 (w_a + w_t)`), :math:`lw\,t\,(-\ln m + r^2/6 + r^4/20)` with the mean m
+    of w over [0, t] and r their half difference over m (one logarithm a node either way)."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    aa, ab = dr.clip(a_a, 0.0, 1.0), dr.clip(a_b, 0.0, 1.0)
+    wa = 1.0 - aa
+    dw = aa - ab  # w_b - w_a
+    lw = mi.Float(lw)
+    xla = dr.select(wa > 0.0, wa * dr.log(dr.select(wa > 0.0, wa, 1.0)), 0.0)
+    S = mi.Float(0.0)
+    for xg, wg in zip((0.5 * (x + 1.0)).tolist(), (0.5 * w).tolist(), strict=True):
+        wt = dr.fma(xg, dw, wa)
+        m = wa + 0.5 * xg * dw
+        r = dr.select(m > 0.0, 0.5 * xg * dw / dr.select(m > 0.0, m, 1.0), 0.0)
+        near = dr.abs(r) < 0.1
+        arg = dr.select(near, m, wt)
+        lg = dr.log(dr.select(arg > 0.0, arg, 1.0))
+        r2 = r * r
+        t_near = xg * (-lg + r2 * (1.0 / 6.0 + r2 / 20.0))
+        xlt = dr.select(wt > 0.0, wt * lg, 0.0)
+        t_far = xg - (xlt - xla) / dr.select(near, 1.0, dw)
+        tau = dr.select(near, dr.select(m > 0.0, t_near, dr.inf), t_far)
+        S += wg * dr.exp(-dr.select(lw > 0.0, lw * tau, 0.0))
+    return S
+
+
+def _piece_weights(x, S):
+    r"""``(w_a, w_b, scale, e^{-x})``: a piece of optical depth x, mean transmittance S
+    (:func:`_mean_transmittance`) and colour linear from c_a to c_b adds :math:`T\,\mathrm{scale}\,(w_a c_a
+    + w_b c_b)`: by parts, :math:`\int_0^1 e^{-\tau}\tau' c\,dt = c_a - e^{-x} c_b + (c_b - c_a) S`, so
+    :math:`w_a = 1 - S`, :math:`w_b = S - e^{-x}` (scale 1). Below x = 1e-2, where those cancel, optical
+    depth linear across the piece (S = (1 - e^{-x})/x) and the weights' series to :math:`x^3` over x
+    (omitted terms below :math:`2 \cdot 10^{-8}` relatively), scale = x: the product keeps the old sums'
+    range (an optical depth near float32's smallest normal is not halved into a flushed subnormal). x = inf:
+    (1, 0, 1, 0), a wall's colour at its front."""
+    small = x < 1e-2
+    e = dr.exp(-x)
+    wa = dr.select(small, 0.5 + x * (-1.0 / 6.0 + x / 24.0), 1.0 - S)
+    wb = dr.select(small, 0.5 + x * (-1.0 / 3.0 + x / 8.0), dr.maximum(S - e, 0.0))
+    return wa, wb, dr.select(small, x, 1.0), e
+
+
+@dr.syntax
+def _build_table_midpoint(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
     """(n, n, 4) TensorXf: (C_r, C_g, C_b, alpha) for s_f (rows) x s_b (columns)."""
     idx = dr.arange(mi.UInt32, n * n)
     i, j = idx // n, idx % n
