@@ -52,13 +52,15 @@ def test_table_matches_float64_integration(rng, kind, f):
         assert errs[64] < 1e-3
         assert errs[256] < max(errs[64] / 8, 4e-5)
     else:
-        # A jump of the window TF: first order, at most the jump in kappa
-        # (kappa c) times one sub-segment (module docstring), plus the
-        # twin's own first-order error at 1e5 points.
+        # A window TF: the table cuts each entry where its value crosses the window's ends (review66), so
+        # alpha and colour are affine on every piece and integrated in closed form (the transmittance's mean
+        # by 4-point Gauss-Legendre): no first-order term is left at any M. What remains is the twin's own
+        # first-order error at 1e5 points (at most the jump in kappa times one of its steps) and float32
+        # rounding (measured 2.3e-6 to 1.3e-5 at M = 64 and 256 alike; the 64 midpoint sub-segments before
+        # gave about jump / M: 0.016 at f = 1, which this bound refuses).
         jump = -np.log1p(-0.7) / f
         for m, err in errs.items():
-            assert err < 2 * jump / m + 2 * jump / 100_000, (m, err)
-        assert errs[256] < errs[64] / 2.5
+            assert err < 2 * jump / 100_000 + 1e-5, (m, err)
 
 
 def test_equal_values_are_the_corrected_point_sample():
