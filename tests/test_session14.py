@@ -120,3 +120,22 @@ def test_a_far_clip_inside_the_first_of_two_volumes_cuts_neither():
     assert abs(c - math.exp(-4.0)) < 1e-4, c
     _, e = _centre(d, {"type": "rcq_exact"})
     assert abs(e - math.exp(-4.0)) < 1e-4, e
+
+
+@pytest.mark.parametrize("length", [0.25, 1.0, 10.0])
+def test_a_windows_table_takes_one_uniform_cut_and_equals_the_64_cut_table(length, monkeypatch):
+    """The pre-integration table of a window TF (review66: exact per affine piece between the uniform cuts and
+    the window's ends) is built with one uniform cut (``piece_cuts``): a window's opacity and colour are
+    constant on each piece, where its closed forms are exact. Against the 64-cut table, entry by entry: within
+    1e-6 (measured 2.4e-7 to 5.4e-7; float32 rounding of the sums); a linear TF keeps its 64 cuts (one gave
+    1.3e-3 against the float64 twin)."""
+    from rcq.optics.transfer import LinearTF, WindowTF
+    from rcq.volume import preintegrate as P
+
+    tf = WindowTF(4.0, 4.8, color=(1, 0.5, 0.25), alpha=0.7, outside_color=(0.2, 0.2, 0.2))
+    assert P.piece_cuts(tf, length) == 1
+    assert P.piece_cuts(LinearTF([[0, 0, 0, 0, 0], [1, 1, 1, 1, 0.5]]), length) == 64
+    one = np.array(P.build_table(tf, 0.0, 10.0, 129, length))
+    monkeypatch.setattr(P, "piece_cuts", lambda tf, lam, substeps=64: substeps)
+    many = np.array(P.build_table(tf, 0.0, 10.0, 129, length))
+    assert one[..., 3].max() > 0.5 and np.abs(one - many).max() < 1e-6

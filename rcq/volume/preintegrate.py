@@ -86,6 +86,7 @@ def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, 
     K = len(x)
     X = mi.Float(x)
     lam = dr.opaque(mi.Float, length_over_h)
+    substeps = piece_cuts(tf, length_over_h, substeps)
     inv_m = 1.0 / substeps
     first, end = _substeps_to_take(tf, s_f, s_b, substeps)
     u = mi.Float(first) * inv_m
@@ -124,6 +125,22 @@ def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, 
     for c, val in enumerate((C[0], C[1], C[2], one_minus_exp(mi.Float(dr.minimum(tau, 1e30))))):
         dr.scatter(flat, val, idx * 4 + c)
     return mi.TensorXf(flat, shape=(n, n, 4))
+
+
+def piece_cuts(tf, length_over_h: float, substeps: int = 64) -> int:
+    r"""How many uniform cuts M' (of ``substeps``) :func:`_build_table_pieces` makes in each entry.
+
+    A window's opacity and colour are constant on every piece between its breaks (its ends), so the piece's
+    optical depth, its mean transmittance :math:`S = (1 - e^{-x})/x` and the weights of
+    :func:`_piece_weights` (exact for a constant extinction, the small-x series included) are exact: the
+    uniform cuts add nothing there but float32 rounding, and one cut suffices (measured against 64: within
+    5.4e-7 on the tests' windows at lengths 0.25 to 10 opacity units, 1.5 to 3 times faster; session 14).
+    A linear TF keeps all of them: its extinction varies across a piece, where the small-x weights (which
+    take it constant) and the Gauss-Legendre S are accurate only on short pieces (one cut gave 1.3e-3 against
+    the float64 twin where 64 give 1.6e-5)."""
+    from rcq.optics.transfer import WindowTF
+
+    return 1 if type(tf) is WindowTF else substeps
 
 
 def _mean_neg_log1m(a_a, a_b):
