@@ -138,4 +138,4 @@ def test_a_windows_table_takes_one_uniform_cut_and_equals_the_64_cut_table(lengt
     one = np.array(P.build_table(tf, 0.0, 10.0, 129, length))
     monkeypatch.setattr(P, "piece_cuts", lambda tf, lam, substeps=64: substeps)
     many = np.array(P.build_table(tf, 0.0, 10.0, 129, length))
-    assert one[..., 3].max() > 0.5 and np.abs(one - many).max() < 1e-6
+    assert one[..., 3].max() > 0.2 and np.abs(one - many).max() < 1e-6  # 1 - 0.3^0.25 = 0.26 at the shortest
