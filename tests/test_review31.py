@@ -440,7 +440,8 @@ def test_a_killed_scan_renders_volume_copy_is_removed_from_the_temporary_folder_
     killed (SIGKILL, the OOM killer): the scan's scene and its whole volume as float32 (512 MB for a 512^3
     scan) stayed in the system's temporary folder (``/tmp/rcq-scan-*/``, ``/tmp/.rcq-orbit-*/``), one more per
     kill. Now they are named as rcq's own temporary files and the next scan render or orbit removes those of
-    processes that no longer run (here: 1 left by a killed render, 0 after the next orbit)."""
+    processes that no longer run (here: 1 left by a killed orbit, 0 after the next orbit). (review70: a scan's
+    render writes no volume any more, so the killed process here is an orbit.)"""
     import signal
     import subprocess
     import sys
@@ -449,9 +450,9 @@ def test_a_killed_scan_renders_volume_copy_is_removed_from_the_temporary_folder_
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     killed = ("import os, signal, sys\nimport rcq\nrcq.set_variant('llvm_ad_rgb')\nimport rcq.io.scene\n"
-              "from rcq.scan import prepare, render_scan\n"
+              "from rcq.scan import prepare, render_orbit\n"
               "rcq.io.scene.render = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)  # killed as it renders\n"
-              "render_scan(prepare(sys.argv[1], res=16))\n")
+              "render_orbit(prepare(sys.argv[1], res=16), 'killed.gif', 2)\n")
     p = subprocess.run([sys.executable, "-c", killed, _anatomical()], cwd=tmp_path,
                        env=dict(os.environ, TMPDIR=str(tmp)), capture_output=True, text=True)
     assert p.returncode == -signal.SIGKILL, p.stderr

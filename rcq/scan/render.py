@@ -3,7 +3,7 @@
 :func:`prepare` reads the scan, resolves the preset against its data,
 warns when the TF cannot show it (:mod:`rcq.scan.check`) and returns what
 :func:`rcq.scan.scene.write_scene` needs. :func:`render_scan` builds the
-scene in a temporary folder, renders it and writes the image (by the
+scene (:func:`rcq.scan.scene.load_scene`: nothing written), renders it and writes the image (by the
 output's extension); :func:`render_orbit` renders N views around the
 volume, changing only the camera's ``to_world`` between frames (an opaque
 parameter of the compiled kernel, so the kernel is traced once), and writes
@@ -158,12 +158,14 @@ def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
     options of the integrator beyond the preset's (``--raycast``)."""
     from rcq.io.images import write_image
     from rcq.io.scene import render
+    from rcq.scan.scene import load_scene
 
     check_render_memory(prep.scan)
-    prep = dataclasses.replace(prep, scan=centred(prep.scan))  # the image is the same wherever the scan lies
-    with _scene_folder(None, "scan") as tmp:
-        scene = _load(write(prep, os.path.join(tmp, "scene.xml")), raycast)
-        img = render(scene, spp=prep.settings.spp)
+    # the image is the same wherever the scan lies; the scene written by rcq scene, loaded without writing it
+    scene = load_scene(centred(prep.scan), prep.tf, prep.settings)
+    if raycast:
+        scene.integrator().renderer.set_options(**raycast)
+    img = render(scene, spp=prep.settings.spp)
     if out:
         write_image(out, img, alpha=alpha)
     return img

@@ -178,3 +178,32 @@ def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: 
         fh.write(text)
     os.replace(tmp, path)
     return vol
+
+
+def load_scene(scan: Scan, tf: transfer.TransferFunction, settings: SceneSettings):
+    """The scene :func:`write_scene` writes, loaded without writing it: its XML parsed by Mitsuba's own parser
+    (``mi.parser``, as ``mi.load_string`` does) with the gridvolume given the scan's float32 values as a tensor
+    in place of the ``.vol`` file's name. The same scene as the written one loaded (the same values, the same
+    placement: the ``.vol`` header's box is the unit cube, which Mitsuba ignores without ``use_grid_bbox``),
+    without writing the scan as float32 (1.1 s at 256^3) or Mitsuba parsing it again (1.4-4.7 s)."""
+    import mitsuba as mi
+
+    from rcq.io.scene import _loading_threads, _unwrap
+
+    text = scene_xml(scan, "data/scene.vol", tf, settings)
+    config = mi.parser.ParserConfig(mi.variant())
+    try:
+        with _loading_threads():
+            state = mi.parser.parse_string(config, text)
+            (grid,) = [n for n in state.nodes if n.props.plugin_name() == "gridvolume"]
+            del grid.props["filename"]
+            # a float32 copy of the scan's own (the .vol's values), held by the tensor alone: Dr.Jit reads
+            # NumPy memory in place (nothing else writes it)
+            grid.props["data"] = mi.TensorXf(np.array(scan.data, dtype=np.float32)[..., None])
+            mi.parser.transform_all(config, state)
+            return mi.parser.instantiate(config, state)
+    except RuntimeError as exc:
+        ours = _unwrap(exc)
+        if ours is exc:
+            raise
+        raise ours from exc

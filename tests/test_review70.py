@@ -1,0 +1,73 @@
+"""review70: set-up costs of big grids left after review63 (benchmarks/first_frame.py)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+
+
+def _ct(n=40, nz=24):
+    """A CT phantom in HU, (Z, Y, X) int16: air, a soft-tissue body (40) and a bone rod (1200)."""
+    z, y, x = np.mgrid[0:nz, 0:n, 0:n].astype(np.float64)
+    c = (n - 1) / 2
+    a = np.full((nz, n, n), -1000, np.int16)
+    a[np.hypot((x - c) / (0.35 * n), (y - c) / (0.25 * n)) < 1] = 40
+    a[np.hypot((x - c) / (0.1 * n), (y - c - 0.1 * n) / (0.1 * n)) < 1 + 0.02 * (z - nz / 2)] = 1200
+    return a
+
+
+def test_a_scans_render_writes_no_volume_file_and_renders_the_written_scenes_image(tmp_path, monkeypatch):
+    r"""``rcq render scan.nii.gz -o scan.png``. Before: the scan was written as a float32 ``.vol`` into a
+    temporary folder beside its scene XML (64 MiB, 0.8-1.1 s at 256^3), which Mitsuba then read and parsed
+    again (scene load 2.9-3.2 s in all, 1.4-4.7 s measured across sessions), before the render. Now the same
+    XML is parsed by Mitsuba's parser with the scan's values given to the gridvolume as a tensor: nothing is
+    written (no temporary folder either), the scene loads in 0.16-0.43 s, the whole render of a 256^3 NIfTI at
+    64^2 in 1.7-3.3 s, before 5.7-7.0 s (alternating runs, loaded 2-core VM). The image is the one the written
+    scene renders (``rcq scene`` then ``rcq render scene.xml``), bit for bit, RGB and alpha; here with a
+    mirroring direction and anisotropic voxels."""
+    import rcq.scan.scene as scene_module
+    from rcq import scan as rs
+    from rcq.io.readers import Scan
+    from rcq.io.scene import load_scene, render
+
+    direction = np.array([[-1.0, 0, 0], [0, 0.8, -0.6], [0, 0.6, 0.8]])  # det -1: stored left-handed
+    scan = Scan(data=_ct(), spacing=np.array([0.7, 0.9, 2.0]), origin=np.array([10.0, -4.0, 3.0]),
+                direction=direction, source="ct", format="npy")
+    prep = rs.prepare(scan, res=32, warn=lambda line: None)
+    written = []
+    real = scene_module.write_vol
+    monkeypatch.setattr(scene_module, "write_vol", lambda p, d: (written.append(p), real(p, d)))
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    img = np.array(rs.render_scan(prep))
+    assert written == [] and os.listdir(tmp) == [], (written, os.listdir(tmp))
+    assert img[..., 3].max() > 0.2 and img[..., :3].std() > 1e-3
+    # the scene rcq scene writes, rendered as rcq render scene.xml renders it
+    centred = rs.render.dataclasses.replace(prep, scan=rs.render.centred(prep.scan))
+    xml = rs.write(centred, str(tmp_path / "scene.xml"))
+    assert len(written) == 1
+    ref = np.array(render(load_scene(xml), spp=prep.settings.spp))
+    assert ref.shape == img.shape and np.array_equal(ref, img), np.abs(ref - img).max()
+
+
+def test_a_scans_loaded_grid_keeps_its_values_when_the_scan_changes(tmp_path):
+    """The tensor given to the gridvolume is rcq's own float32 copy: Dr.Jit reads NumPy memory in place, so a
+    tensor of the scan's own float32 array would change with it. Changing the scan's array after the scene is
+    loaded changes nothing in the scene (its grid equals the values at loading)."""
+    import mitsuba as mi
+
+    from rcq import scan as rs
+    from rcq.io.readers import Scan
+    from rcq.scan.scene import load_scene
+
+    data = (_ct(16, 12).astype(np.float32) + 1000.0) / 10.0
+    scan = Scan(data=data, spacing=np.ones(3), origin=np.zeros(3), direction=np.eye(3), source="f", format="npy")
+    prep = rs.prepare(scan, res=16, warn=lambda line: None)
+    scene = load_scene(scan, prep.tf, prep.settings)
+    before = data.copy()
+    data[...] = -5.0
+    grid = np.array(mi.traverse(scene)["scan.interior_medium.sigma_t.data"])
+    assert grid.shape == before.shape + (1,) and np.array_equal(grid[..., 0], before)
