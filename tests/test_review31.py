@@ -440,29 +440,32 @@ def test_a_killed_scan_renders_volume_copy_is_removed_from_the_temporary_folder_
     killed (SIGKILL, the OOM killer): the scan's scene and its whole volume as float32 (512 MB for a 512^3
     scan) stayed in the system's temporary folder (``/tmp/rcq-scan-*/``, ``/tmp/.rcq-orbit-*/``), one more per
     kill. Now they are named as rcq's own temporary files and the next scan render or orbit removes those of
-    processes that no longer run (here: 1 left by a killed orbit, 0 after the next orbit). (review70: a scan's
-    render writes no volume any more, so the killed process here is an orbit.)"""
+    processes that no longer run. (review70: a scan's render and a serial orbit write no scene any more, so a
+    killed one leaves nothing; the folder an orbit on workers writes beside its movie is left by the killed
+    process here, and removed by the next such folder's making.)"""
     import signal
     import subprocess
     import sys
-    import tempfile
 
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     killed = ("import os, signal, sys\nimport rcq\nrcq.set_variant('llvm_ad_rgb')\nimport rcq.io.scene\n"
-              "from rcq.scan import prepare, render_orbit\n"
+              "from rcq.scan import prepare, render_scan\nfrom rcq.scan.render import _scene_folder, write\n"
               "rcq.io.scene.render = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)  # killed as it renders\n"
-              "render_orbit(prepare(sys.argv[1], res=16), 'killed.gif', 2)\n")
+              "prep = prepare(sys.argv[1], res=16)\n"
+              "folder = _scene_folder(os.getcwd())  # an orbit on workers' (beside its movie)\n"
+              "write(prep, os.path.join(folder.name, 'scene.xml'))\n"
+              "render_scan(prep)\n")
     p = subprocess.run([sys.executable, "-c", killed, _anatomical()], cwd=tmp_path,
                        env=dict(os.environ, TMPDIR=str(tmp)), capture_output=True, text=True)
     assert p.returncode == -signal.SIGKILL, p.stderr
-    assert len(os.listdir(tmp)) == 1, os.listdir(tmp)
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
-    from rcq.scan import prepare
-    from rcq.scan.render import render_orbit
+    assert os.listdir(tmp) == [], os.listdir(tmp)  # the killed render left nothing
+    left = [f for f in os.listdir(tmp_path) if f != "tmp"]
+    assert len(left) == 1, left
+    from rcq.scan.render import _scene_folder
 
-    render_orbit(prepare(_anatomical(), res=16), str(tmp_path / "turn.gif"), 2)
-    assert os.listdir(tmp) == [], os.listdir(tmp)
+    with _scene_folder(str(tmp_path)) as mine:
+        assert [f for f in os.listdir(tmp_path) if f != "tmp"] == [os.path.basename(mine)]
 
 
 def test_an_interrupted_orbit_resumed_from_another_folder_keeps_its_frames(tmp_path, monkeypatch):

@@ -71,3 +71,38 @@ def test_a_scans_loaded_grid_keeps_its_values_when_the_scan_changes(tmp_path):
     data[...] = -5.0
     grid = np.array(mi.traverse(scene)["scan.interior_medium.sigma_t.data"])
     assert grid.shape == before.shape + (1,) and np.array_equal(grid[..., 0], before)
+
+
+def test_a_scans_serial_orbit_writes_no_volume_file_and_keeps_the_written_scenes_key(tmp_path, monkeypatch):
+    r"""``rcq render scan.nii.gz --orbit 2 -o turn.gif`` (no workers). Before: as a single render, the scan was
+    written as a float32 ``.vol`` into a temporary folder (0.8-1.1 s at 256^3), hashed for the frames' key,
+    then read and parsed by Mitsuba (2.9-3.2 s with the write, 256^3). Now the scene is loaded as
+    ``render_scan`` loads it (nothing written) and the frames' key is computed from the XML text and the
+    SHA-256 of the bytes the ``.vol`` would hold: the same key as the written scene's (an orbit interrupted
+    before resumes with its frames); a second run renders the same frames."""
+    import rcq.scan.scene as scene_module
+    from rcq import scan as rs
+    from rcq.io.readers import Scan
+    from rcq.scan import render as R
+
+    scan = Scan(data=_ct(24, 16), spacing=np.array([0.7, 0.7, 2.0]), origin=np.zeros(3), direction=np.eye(3),
+                source="ct", format="npy")
+    prep = rs.prepare(scan, res=16, warn=lambda line: None)
+    centred = R.dataclasses.replace(prep, scan=R.centred(prep.scan))
+    looks = [[[0.0, -100.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]]
+    xml = rs.write(centred, str(tmp_path / "w" / "scene.xml"))
+    assert R._scan_orbit_key(centred, {"shading": "none"}, 1, looks) == R._orbit_key(xml, {"shading": "none"}, 1,
+                                                                                      looks)
+    written = []
+    real = scene_module.write_vol
+    monkeypatch.setattr(scene_module, "write_vol", lambda p, d: (written.append(p), real(p, d)))
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    out = str(tmp_path / "turn.gif")
+    first = R.render_orbit(prep, out, 2, keep_frames=True)
+    assert written == [] and os.listdir(tmp) == [], (written, os.listdir(tmp))
+    assert first["kept"] == 0 and all(f is not None and f.std() > 0 for f in first["images"])
+    again = R.render_orbit(prep, out, 2, keep_frames=True)
+    assert again["kept"] == 0  # the movie was written, its frames' store removed: rendered again, alike
+    assert all(np.array_equal(a, b) for a, b in zip(first["images"], again["images"], strict=True))

@@ -19,6 +19,25 @@ from rcq.errors import SceneError
 HEADER = struct.Struct("<3sBiiiii6f")
 
 
+def _header(shape) -> bytes:
+    """The .vol header :func:`write_vol` writes for a (Z, Y, X, C) array: float32, the unit box."""
+    z, y, x, c = shape
+    return HEADER.pack(b"VOL", 3, 1, x, y, z, c, 0, 0, 0, 1, 1, 1)
+
+
+def vol_digest(data: np.ndarray) -> str:
+    """SHA-256 of the file :func:`write_vol` writes for a (Z, Y, X) array, without writing it (in pieces of
+    float32 z-slices: no float32 copy of the whole array)."""
+    import hashlib
+
+    arr = np.asarray(data)
+    h = hashlib.sha256(_header(arr.shape + (1,)))
+    step = max(1, (1 << 24) // max(1, arr[0].size if arr.shape[0] else 1))
+    for z0 in range(0, arr.shape[0], step):
+        h.update(memoryview(np.ascontiguousarray(arr[z0:z0 + step], dtype=np.float32)).cast("B"))
+    return h.hexdigest()
+
+
 def write_vol(path: str, data: np.ndarray) -> None:
     """Write a (Z, Y, X) or (Z, Y, X, C) array as a float32 ``.vol`` file, atomically."""
     arr = np.asarray(data, dtype=np.float32)
@@ -26,8 +45,7 @@ def write_vol(path: str, data: np.ndarray) -> None:
         arr = arr[..., None]
     if arr.ndim != 4:
         raise ValueError(f"write_vol: data must be (Z, Y, X) or (Z, Y, X, C), got {arr.shape}")
-    z, y, x, c = arr.shape
-    header = HEADER.pack(b"VOL", 3, 1, x, y, z, c, 0, 0, 0, 1, 1, 1)
+    header = _header(arr.shape)
     if os.path.isdir(path):
         raise SceneError(f"cannot write {path!r}: a folder of that name is in the way; remove it or give -o "
                          "another name")

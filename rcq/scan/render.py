@@ -156,11 +156,12 @@ def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
                 raycast: dict | None = None) -> np.ndarray:
     """Render the prepared scan; write the image to ``out`` by its extension when given. ``raycast``:
     options of the integrator beyond the preset's (``--raycast``)."""
-    from rcq.io.images import write_image
+    from rcq.io.images import remove_stale, write_image
     from rcq.io.scene import render
     from rcq.scan.scene import load_scene
 
     check_render_memory(prep.scan)
+    remove_stale(tempfile.gettempdir())  # the scene and volume a killed render of an earlier rcq left there
     # the image is the same wherever the scan lies; the scene written by rcq scene, loaded without writing it
     scene = load_scene(centred(prep.scan), prep.tf, prep.settings)
     if raycast:
@@ -272,10 +273,15 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             written[0] += 1
 
     where = None if serial else os.path.dirname(os.path.abspath(out))
-    with _movie_kept(out, n, store), contextlib.closing(store), _scene_folder(where) as tmp, \
-            movie_writer(out, fps) as add:
-        xml = write(prep, os.path.join(tmp, "scene.xml"))
-        kept = store.open(_orbit_key(xml, raycast, s.spp, looks), n, progress)
+    # serial: the scene loaded without writing it (rcq.scan.scene.load_scene), its key that of the written one
+    folder = contextlib.nullcontext() if serial else _scene_folder(where)
+    with _movie_kept(out, n, store), contextlib.closing(store), folder as tmp, movie_writer(out, fps) as add:
+        if serial:
+            key = _scan_orbit_key(prep, raycast, s.spp, looks)
+        else:
+            xml = write(prep, os.path.join(tmp, "scene.xml"))
+            key = _orbit_key(xml, raycast, s.spp, looks)
+        kept = store.open(key, n, progress)
         if progress:
             for line in store.abandoned():
                 progress(line)
@@ -286,7 +292,11 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
         todo = [k for k in range(n) if k not in kept]
         t0 = time.perf_counter()
         if serial:
-            scene = _load(xml, raycast)
+            from rcq.scan.scene import load_scene
+
+            scene = load_scene(prep.scan, prep.tf, prep.settings)
+            if raycast:
+                scene.integrator().renderer.set_options(**raycast)
             params = mi.traverse(scene)
             results = ((k, _turn(scene, params, looks[k], s.spp)) for k in todo)
             ex = contextlib.nullcontext()
@@ -368,22 +378,40 @@ def _movie_kept(out: str, n: int, store) -> None:
 
 def _orbit_key(xml: str, raycast: dict | None, spp: int, looks) -> dict:
     """What makes an orbit's frames: rcq's code, the written scene and its data, the options, the cameras."""
+    from rcq.analysis.provenance import file_digest
+    from rcq.io.scene import scene_files
+
+    folder = os.path.dirname(xml)
+    with open(xml, encoding="utf-8") as fh:
+        text = fh.read()
+    return _key_of(text, {os.path.relpath(f, folder): file_digest(f) for f in scene_files(xml, {})}, raycast, spp,
+                   looks)
+
+
+def _scan_orbit_key(prep: Prepared, raycast: dict | None, spp: int, looks) -> dict:
+    """:func:`_orbit_key` of the scene :func:`write` writes for ``prep`` (centred), made without writing it: its
+    XML's text and the SHA-256 of its ``.vol``'s bytes (:func:`rcq.io.volfile.vol_digest`)."""
+    from rcq.io.volfile import vol_digest
+    from rcq.scan.scene import scene_xml
+
+    text = scene_xml(prep.scan, "data/scene.vol", prep.tf, prep.settings, prep.comment())
+    return _key_of(text, {os.path.join("data", "scene.vol"): vol_digest(prep.scan.data)}, raycast, spp, looks)
+
+
+def _key_of(text: str, files: dict, raycast: dict | None, spp: int, looks) -> dict:
     import hashlib
     import json
     import re
 
     import mitsuba as mi
 
-    from rcq.analysis.provenance import code_version, file_digest
-    from rcq.io.scene import scene_files
+    from rcq.analysis.provenance import code_version
 
-    folder = os.path.dirname(xml)
-    with open(xml, encoding="utf-8") as fh:  # its comments left out: they name the scan as given (review31: a
-        # resume from another folder, ``../ct.nii``, found "scene file changed" and rendered every frame again)
-        scene = hashlib.sha256(re.sub(r"<!--.*?-->", "", fh.read(), flags=re.DOTALL).encode()).hexdigest()
+    # its comments left out: they name the scan as given (review31: a resume from another folder,
+    # ``../ct.nii``, found "scene file changed" and rendered every frame again)
+    scene = hashlib.sha256(re.sub(r"<!--.*?-->", "", text, flags=re.DOTALL).encode()).hexdigest()
     key = {"rcq": code_version(), "scene_sha256": scene, "variant": mi.variant(), "spp": spp,
-           "files": {os.path.relpath(f, folder): file_digest(f) for f in scene_files(xml, {})},
-           "raycast": sorted((raycast or {}).items()), "looks": looks}
+           "files": files, "raycast": sorted((raycast or {}).items()), "looks": looks}
     return json.loads(json.dumps(key, default=str))  # as it reads back from frames.json
 
 
