@@ -106,3 +106,34 @@ def test_a_scans_serial_orbit_writes_no_volume_file_and_keeps_the_written_scenes
     again = R.render_orbit(prep, out, 2, keep_frames=True)
     assert again["kept"] == 0  # the movie was written, its frames' store removed: rendered again, alike
     assert all(np.array_equal(a, b) for a, b in zip(first["images"], again["images"], strict=True))
+
+
+def test_a_scans_grid_is_read_in_place_not_copied_again(tmp_path):
+    r"""``rcq render scan.nii.gz``: rcq gives Mitsuba its own float32 copy of the scan (which Dr.Jit's LLVM arrays
+    read in place), and its grid reader then made a second host copy of the same values (``np.array`` of the
+    tensor, 4 bytes per voxel: 0.9-1.0 s of fresh memory at 256^3 on a loaded VM, 0.06 s once the memory is
+    backed). Now the reader takes that array itself, read-only: one float32 host copy of the scan, not two. A
+    tensor made from the user's own array is still copied (they may change it)."""
+    import mitsuba as mi
+
+    from rcq import scan as rs
+    from rcq.io.readers import Scan
+    from rcq.scan.scene import load_scene
+    from rcq.volume.grid import find_grids
+
+    data = (_ct(16, 12).astype(np.float32) + 1000.0) / 10.0
+    scan = Scan(data=data, spacing=np.ones(3), origin=np.zeros(3), direction=np.eye(3), source="f", format="npy")
+    prep = rs.prepare(scan, res=16, warn=lambda line: None)
+    scene = load_scene(scan, prep.tf, prep.settings)
+    tensor = mi.traverse(scene)["scan.interior_medium.sigma_t.data"]
+    (grid,) = find_grids(scene)
+    assert np.shares_memory(grid.data, tensor.numpy()) and not grid.data.flags.writeable
+    assert np.array_equal(grid.data, data) and not np.shares_memory(grid.data, data)
+    # a scene of the user's own numpy-backed tensor: copied, as before
+    S = mi.ScalarTransform4f
+    own = np.ascontiguousarray(data[..., None])
+    user = mi.load_dict({"type": "scene", "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": {
+        "type": "heterogeneous", "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(own),
+                                             "to_world": S().translate([-1, -1, -1]).scale(2)}}}})
+    (mine,) = find_grids(user)
+    assert np.array_equal(mine.data, data) and not np.shares_memory(mine.data, own) and mine.data.flags.writeable

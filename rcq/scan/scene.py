@@ -189,6 +189,7 @@ def load_scene(scan: Scan, tf: transfer.TransferFunction, settings: SceneSetting
     import mitsuba as mi
 
     from rcq.io.scene import _loading_threads, _unwrap
+    from rcq.volume.grid import share_host_values
 
     text = scene_xml(scan, "data/scene.vol", tf, settings)
     config = mi.parser.ParserConfig(mi.variant())
@@ -198,8 +199,11 @@ def load_scene(scan: Scan, tf: transfer.TransferFunction, settings: SceneSetting
             (grid,) = [n for n in state.nodes if n.props.plugin_name() == "gridvolume"]
             del grid.props["filename"]
             # a float32 copy of the scan's own (the .vol's values), held by the tensor alone: Dr.Jit reads
-            # NumPy memory in place (nothing else writes it)
-            grid.props["data"] = mi.TensorXf(np.array(scan.data, dtype=np.float32)[..., None])
+            # NumPy memory in place (nothing else writes it), and so does rcq's grid (no second copy)
+            values = np.array(scan.data, dtype=np.float32, order="C")
+            share_host_values(values)
+            grid.props["data"] = mi.TensorXf(values[..., None])
+            del values
             mi.parser.transform_all(config, state)
             return mi.parser.instantiate(config, state)
     except RuntimeError as exc:

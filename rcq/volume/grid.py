@@ -14,6 +14,7 @@ against Mitsuba's own evaluation at random points before it is used.
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -524,7 +525,7 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     if "sigma_t.data" not in params or _volume_signature(params) != old.signature:
         return None
     tensor = params["sigma_t.data"]
-    data = np.array(tensor, dtype=np.float32)
+    data = _host_values(tensor)
     if data.ndim != 4 or data.shape[3] != 1 or data.shape[:3] != old.data.shape:
         return None
     data = data[..., 0]
@@ -545,6 +546,39 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     del data
     grid.store(data_format, device=_device_values(tensor))
     return grid
+
+
+#: float32 host arrays whose memory a scene's ``sigma_t`` tensor maps (Dr.Jit's LLVM arrays read NumPy memory in
+#: place), by address: the scene rcq builds around a scan (:func:`rcq.scan.scene.load_scene`). Held weakly: the
+#: tensor keeps its array alive.
+_SHARED = weakref.WeakValueDictionary()
+
+
+def share_host_values(array: np.ndarray) -> None:
+    """Let :func:`_host_values` read ``array`` (float32, C-contiguous, (Z, Y, X)) in place of copying a tensor
+    that maps its memory: for an array no one writes (rcq's own copy of a scan's values, given to Mitsuba)."""
+    if array.dtype == np.float32 and array.flags.c_contiguous and array.size:
+        _SHARED[array.ctypes.data] = array
+
+
+def _host_values(tensor) -> np.ndarray:
+    """``sigma_t.data`` as a float32 host array: a copy (``np.array``; a view of Dr.Jit's memory would not keep
+    it alive, and writes into the tensor would show through), or where the tensor maps an array given to
+    :func:`share_host_values`, that array itself, read-only (its values are the tensor's: the same memory;
+    a 256^3 grid's copy took 0.06 s, or 0.9-1.0 s where a loaded VM backs fresh memory lazily)."""
+    shared = None
+    if _SHARED and isinstance(tensor, mi.TensorXf) and len(tensor.shape) == 4 and tensor.shape[3] == 1 \
+            and mi.variant().startswith("llvm_"):
+        view = tensor.numpy()  # on LLVM a view of the tensor's memory: its address, nothing copied
+        shared = _SHARED.get(view.ctypes.data)
+        if shared is not None and shared.shape != tuple(tensor.shape[:3]):
+            shared = None
+        del view
+    if shared is None:
+        return np.array(tensor, dtype=np.float32)
+    out = shared.view()[..., None]
+    out.flags.writeable = False
+    return out
 
 
 def _device_values(tensor):
@@ -682,7 +716,7 @@ def _grid_of(shape, data_format: str) -> Grid:
     else:
         tensor = params["sigma_t.data"]
         _check_memory(tensor.shape)
-        data = np.array(tensor, dtype=np.float32)
+        data = _host_values(tensor)
         device = _device_values(tensor)
     # mi.traverse's key of the grid, where the shape has an id (a load_dict key, an XML id)
     key = f"'{shape.id()}.interior_medium.sigma_t.data'" if shape.id() else "'...sigma_t.data'"
