@@ -108,12 +108,18 @@ def test_a_scans_serial_orbit_writes_no_volume_file_and_keeps_the_written_scenes
     assert all(np.array_equal(a, b) for a, b in zip(first["images"], again["images"], strict=True))
 
 
-def test_a_scans_grid_is_read_in_place_not_copied_again(tmp_path):
-    r"""``rcq render scan.nii.gz``: rcq gives Mitsuba its own float32 copy of the scan (which Dr.Jit's LLVM arrays
-    read in place), and its grid reader then made a second host copy of the same values (``np.array`` of the
-    tensor, 4 bytes per voxel: 0.9-1.0 s of fresh memory at 256^3 on a loaded VM, 0.06 s once the memory is
-    backed). Now the reader takes that array itself, read-only: one float32 host copy of the scan, not two. A
-    tensor made from the user's own array is still copied (they may change it)."""
+def test_a_grid_is_read_in_place_not_copied_and_later_writes_do_not_reach_it(tmp_path):
+    r"""``rcq render scene.xml`` of a big grid, or ``rcq render scan.nii.gz``: rcq's grid reader made a host copy of
+    the gridvolume's tensor (``np.array``, 4 bytes per voxel: 0.9-1.0 s at 256^3 where a loaded VM backs fresh
+    memory lazily, 0.06 s once it is backed; and for a scan a second copy of rcq's own float32 copy). Now, on
+    LLVM, the grid reads the tensor's own memory, read-only, holding the tensor's array: the memory stays
+    valid when the scene and its tensor are gone, and a later ``dr.scatter`` into the scene's tensor (or into
+    ``mi.traverse``'s parameter, then ``params.update()``) writes into a copy (Dr.Jit's copy on write): the
+    grid keeps the values it was read with, as its copy did. Measured (benchmarks/first_frame.py, 256^3):
+    see the commit."""
+    import gc
+
+    import drjit as dr
     import mitsuba as mi
 
     from rcq import scan as rs
@@ -129,11 +135,24 @@ def test_a_scans_grid_is_read_in_place_not_copied_again(tmp_path):
     (grid,) = find_grids(scene)
     assert np.shares_memory(grid.data, tensor.numpy()) and not grid.data.flags.writeable
     assert np.array_equal(grid.data, data) and not np.shares_memory(grid.data, data)
-    # a scene of the user's own numpy-backed tensor: copied, as before
+    # a scene of the user's tensor, written into afterwards, then gone
     S = mi.ScalarTransform4f
-    own = np.ascontiguousarray(data[..., None])
     user = mi.load_dict({"type": "scene", "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": {
-        "type": "heterogeneous", "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(own),
+        "type": "heterogeneous", "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
                                              "to_world": S().translate([-1, -1, -1]).scale(2)}}}})
+    params = mi.traverse(user)
+    key = "cube.interior_medium.sigma_t.data"
     (mine,) = find_grids(user)
-    assert np.array_equal(mine.data, data) and not np.shares_memory(mine.data, own) and mine.data.flags.writeable
+    assert np.shares_memory(mine.data, params[key].numpy()) and np.array_equal(mine.data, data)
+    dr.scatter(params[key].array, mi.Float(-7.0), mi.UInt32(0, 5, 99))
+    params.update()
+    dr.eval(params[key])
+    assert float(params[key].array[5]) == -7.0 and np.array_equal(mine.data, data)
+    dr.scatter_reduce(dr.ReduceOp.Add, tensor.array, mi.Float(3.0), mi.UInt32(1))
+    dr.eval(tensor)
+    assert np.array_equal(grid.data, data)
+    del user, params, scene, tensor
+    gc.collect()
+    junk = [dr.full(mi.Float, 123.0, data.size) + float(i) for i in range(8)]  # the freed memory reused
+    dr.eval(junk)
+    assert np.array_equal(mine.data, data) and np.array_equal(grid.data, data)

@@ -189,7 +189,6 @@ def load_scene(scan: Scan, tf: transfer.TransferFunction, settings: SceneSetting
     import mitsuba as mi
 
     from rcq.io.scene import _loading_threads, _unwrap
-    from rcq.volume.grid import share_host_values
 
     text = scene_xml(scan, "data/scene.vol", tf, settings)
     config = mi.parser.ParserConfig(mi.variant())
@@ -200,10 +199,7 @@ def load_scene(scan: Scan, tf: transfer.TransferFunction, settings: SceneSetting
             del grid.props["filename"]
             # a float32 copy of the scan's own (the .vol's values), held by the tensor alone: Dr.Jit reads
             # NumPy memory in place (nothing else writes it), and so does rcq's grid (no second copy)
-            values = np.array(scan.data, dtype=np.float32, order="C")
-            share_host_values(values)
-            grid.props["data"] = mi.TensorXf(values[..., None])
-            del values
+            grid.props["data"] = mi.TensorXf(np.array(scan.data, dtype=np.float32, order="C")[..., None])
             mi.parser.transform_all(config, state)
             return mi.parser.instantiate(config, state)
     except RuntimeError as exc:

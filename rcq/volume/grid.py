@@ -14,7 +14,6 @@ against Mitsuba's own evaluation at random points before it is used.
 from __future__ import annotations
 
 import math
-import weakref
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -548,37 +547,30 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     return grid
 
 
-#: float32 host arrays whose memory a scene's ``sigma_t`` tensor maps (Dr.Jit's LLVM arrays read NumPy memory in
-#: place), by address: the scene rcq builds around a scan (:func:`rcq.scan.scene.load_scene`). Held weakly: the
-#: tensor keeps its array alive.
-_SHARED = weakref.WeakValueDictionary()
+class _Pinned:
+    """A read-only NumPy view of an evaluated Dr.Jit LLVM array that holds a reference to the array: the view
+    keeps its memory alive (a bare ``.numpy()`` view does not), and since the array is referenced twice, a
+    later ``dr.scatter`` into the scene's tensor writes into a copy (Dr.Jit's copy on write), not into this
+    memory (measured: a scatter and a scatter_reduce into the tensor, and one into ``mi.traverse``'s parameter
+    followed by ``params.update()``, left the view as it was)."""
 
-
-def share_host_values(array: np.ndarray) -> None:
-    """Let :func:`_host_values` read ``array`` (float32, C-contiguous, (Z, Y, X)) in place of copying a tensor
-    that maps its memory: for an array no one writes (rcq's own copy of a scan's values, given to Mitsuba)."""
-    if array.dtype == np.float32 and array.flags.c_contiguous and array.size:
-        _SHARED[array.ctypes.data] = array
+    def __init__(self, array):
+        self.array = array
+        face = dict(array.numpy().__array_interface__)  # on LLVM: the array's own memory, nothing copied
+        face["data"] = (face["data"][0], True)  # read-only
+        self.__array_interface__ = face
 
 
 def _host_values(tensor) -> np.ndarray:
-    """``sigma_t.data`` as a float32 host array: a copy (``np.array``; a view of Dr.Jit's memory would not keep
-    it alive, and writes into the tensor would show through), or where the tensor maps an array given to
-    :func:`share_host_values`, that array itself, read-only (its values are the tensor's: the same memory;
-    a 256^3 grid's copy took 0.06 s, or 0.9-1.0 s where a loaded VM backs fresh memory lazily)."""
-    shared = None
-    if _SHARED and isinstance(tensor, mi.TensorXf) and len(tensor.shape) == 4 and tensor.shape[3] == 1 \
-            and mi.variant().startswith("llvm_"):
-        view = tensor.numpy()  # on LLVM a view of the tensor's memory: its address, nothing copied
-        shared = _SHARED.get(view.ctypes.data)
-        if shared is not None and shared.shape != tuple(tensor.shape[:3]):
-            shared = None
-        del view
-    if shared is None:
-        return np.array(tensor, dtype=np.float32)
-    out = shared.view()[..., None]
-    out.flags.writeable = False
-    return out
+    """``sigma_t.data`` as a float32 host array: on an LLVM variant, the tensor's own memory, read-only and held
+    (:class:`_Pinned`); elsewhere a copy (``np.array``). The copy was rcq's largest set-up cost of a big grid:
+    4 bytes per voxel, 0.06 s at 256^3 once its memory is backed, 0.9-1.0 s where a loaded VM backs fresh
+    memory lazily."""
+    if isinstance(tensor, mi.TensorXf) and mi.variant().startswith("llvm_") and dr.prod(tensor.shape) > 0:
+        array = dr.detach(tensor.array)
+        dr.eval(array)
+        return np.asarray(_Pinned(array)).reshape(tuple(tensor.shape))
+    return np.array(tensor, dtype=np.float32)
 
 
 def _device_values(tensor):
