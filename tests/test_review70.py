@@ -156,3 +156,40 @@ def test_a_grid_is_read_in_place_not_copied_and_later_writes_do_not_reach_it(tmp
     junk = [dr.full(mi.Float, 123.0, data.size) + float(i) for i in range(8)]  # the freed memory reused
     dr.eval(junk)
     assert np.array_equal(mine.data, data) and np.array_equal(grid.data, data)
+
+
+def test_an_albedo_grid_is_read_without_a_host_copy():
+    r"""A medium whose albedo is a ``gridvolume`` (a cloud with a grey albedo grid, 48^3): find_grids read its
+    range and mean from a host copy of it (``np.array``, 4 bytes per voxel and channel: 432 KiB here, 512 MiB
+    for a 512^3 grid). Now it reads the tensor's memory in place: NumPy's peak while reading the grids stays
+    below the albedo grid's size (before: above it), with the same range, mean and grey flag."""
+    import tracemalloc
+
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.volume.grid import find_grids
+
+    n = 48
+    z, y, x = np.mgrid[0:n, 0:n, 0:n].astype(np.float32) / n
+    sigma = np.ascontiguousarray((1.0 + x + y * z)[..., None], np.float32)
+    albedo = np.ascontiguousarray((0.2 + 0.6 * x * y)[..., None], np.float32)
+    S = mi.ScalarTransform4f
+    to_world = S().translate([-1, -1, -1]).scale(2)
+    scene = mi.load_dict({"type": "scene", "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": {
+        "type": "heterogeneous",
+        "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(sigma), "to_world": to_world},
+        "albedo": {"type": "gridvolume", "data": mi.TensorXf(albedo), "to_world": to_world}}}})
+    dr.eval()
+    find_grids(scene)  # kernels and imports once
+    tracemalloc.start()
+    try:
+        (grid,) = find_grids(scene)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < albedo.nbytes, (peak, albedo.nbytes)
+    (res, lo, hi, mean, grey) = grid.albedo_grid
+    assert res == (n, n, n) and grey and grid.albedo is None
+    assert (lo, hi) == (float(albedo.min()), float(albedo.max()))
+    assert mean == float(albedo.mean(dtype=np.float64))

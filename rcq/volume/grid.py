@@ -611,7 +611,7 @@ def _albedo(params, default):
     one value in every voxel (per channel) is that constant: Mitsuba's lookup reads it everywhere, whatever
     its placement, filter and wrap mode (Mitsuba's example scenes and converters write constant fields so)."""
     if "albedo.data" in params:
-        values = np.array(params["albedo.data"], dtype=np.float32)  # min and max exact; the mean in float64
+        values = _host_values(params["albedo.data"])  # min and max exact; the mean in float64
         flat = values.reshape(-1, values.shape[-1]) if values.ndim == 4 else values.reshape(-1, 1)
         if flat.size == 0:
             return None, None, None
