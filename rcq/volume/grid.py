@@ -524,7 +524,7 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     if "sigma_t.data" not in params or _volume_signature(params) != old.signature:
         return None
     tensor = params["sigma_t.data"]
-    data = np.array(tensor, dtype=np.float32)
+    data = _host_values(tensor)
     if data.ndim != 4 or data.shape[3] != 1 or data.shape[:3] != old.data.shape:
         return None
     data = data[..., 0]
@@ -545,6 +545,32 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     del data
     grid.store(data_format, device=_device_values(tensor))
     return grid
+
+
+class _Pinned:
+    """A read-only NumPy view of an evaluated Dr.Jit LLVM array that holds a reference to the array: the view
+    keeps its memory alive (a bare ``.numpy()`` view does not), and since the array is referenced twice, a
+    later ``dr.scatter`` into the scene's tensor writes into a copy (Dr.Jit's copy on write), not into this
+    memory (measured: a scatter and a scatter_reduce into the tensor, and one into ``mi.traverse``'s parameter
+    followed by ``params.update()``, left the view as it was)."""
+
+    def __init__(self, array):
+        self.array = array
+        face = dict(array.numpy().__array_interface__)  # on LLVM: the array's own memory, nothing copied
+        face["data"] = (face["data"][0], True)  # read-only
+        self.__array_interface__ = face
+
+
+def _host_values(tensor) -> np.ndarray:
+    """``sigma_t.data`` as a float32 host array: on an LLVM variant, the tensor's own memory, read-only and held
+    (:class:`_Pinned`); elsewhere a copy (``np.array``). The copy was rcq's largest set-up cost of a big grid:
+    4 bytes per voxel, 0.06 s at 256^3 once its memory is backed, 0.9-1.0 s where a loaded VM backs fresh
+    memory lazily."""
+    if isinstance(tensor, mi.TensorXf) and mi.variant().startswith("llvm_") and dr.prod(tensor.shape) > 0:
+        array = dr.detach(tensor.array)
+        dr.eval(array)
+        return np.asarray(_Pinned(array)).reshape(tuple(tensor.shape))
+    return np.array(tensor, dtype=np.float32)
 
 
 def _device_values(tensor):
@@ -585,7 +611,7 @@ def _albedo(params, default):
     one value in every voxel (per channel) is that constant: Mitsuba's lookup reads it everywhere, whatever
     its placement, filter and wrap mode (Mitsuba's example scenes and converters write constant fields so)."""
     if "albedo.data" in params:
-        values = np.array(params["albedo.data"], dtype=np.float32)  # min and max exact; the mean in float64
+        values = _host_values(params["albedo.data"])  # min and max exact; the mean in float64
         flat = values.reshape(-1, values.shape[-1]) if values.ndim == 4 else values.reshape(-1, 1)
         if flat.size == 0:
             return None, None, None
@@ -682,7 +708,7 @@ def _grid_of(shape, data_format: str) -> Grid:
     else:
         tensor = params["sigma_t.data"]
         _check_memory(tensor.shape)
-        data = np.array(tensor, dtype=np.float32)
+        data = _host_values(tensor)
         device = _device_values(tensor)
     # mi.traverse's key of the grid, where the shape has an id (a load_dict key, an XML id)
     key = f"'{shape.id()}.interior_medium.sigma_t.data'" if shape.id() else "'...sigma_t.data'"
