@@ -12,7 +12,7 @@ placement.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
@@ -160,9 +160,34 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
 """
 
 
+def one_voxel_axes_doubled(scan: Scan) -> bool:
+    """Whether the scene writes the scan's one-voxel axes as two equal voxels: a scan with an axis of one voxel
+    whose placement is oblique (a direction off the world's axes). Mitsuba's lookups along a one-voxel axis do
+    not depend on the position, so the grid's placement there cannot be read back from Mitsuba
+    (:mod:`rcq.volume.placement` completes it from the bounding box, which works for axis-aligned grids only,
+    and a rotated grid with two such axes is refused). Two equal voxels over the same box give the same
+    lookups, and their placement can be read."""
+    d = np.asarray(scan.direction, dtype=np.float64)
+    d = d / np.linalg.norm(d, axis=0)
+    oblique = bool(np.any(np.sort(np.abs(d), axis=0)[:2] > 1e-6))
+    return oblique and min(scan.shape_xyz) == 1
+
+
+def scan_voxel_length(scan: Scan) -> float:
+    """h of the scan's own grid: its smallest voxel edge in mm (as :attr:`rcq.volume.grid.Grid.voxel_length`
+    measures it from the grid's ``to_world``)."""
+    cols = np.asarray(scan.to_world, dtype=np.float64)[:3, :3]
+    return float((np.linalg.norm(cols, axis=0) / np.asarray(scan.shape_xyz, dtype=np.float64)).min())
+
+
 def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: SceneSettings,
                 comment: str = "") -> str:
-    """Write ``path`` (XML) and its data ``data/<stem>.vol`` beside it; returns the .vol's path."""
+    """Write ``path`` (XML) and its data ``data/<stem>.vol`` beside it; returns the .vol's path.
+
+    An oblique scan with a one-voxel axis (:func:`one_voxel_axes_doubled`) is written with each such axis
+    repeated (two equal voxels over the same box; ``to_world`` unchanged), and raycast's
+    ``opacity_unit_distance`` pinned to the scan's own voxel length (:func:`scan_voxel_length`) where the
+    settings leave it to h, so that the TF's opacities keep their meaning (the doubled grid's h is half)."""
     folder = os.path.dirname(os.path.abspath(path))
     stem = os.path.splitext(os.path.basename(path))[0]
     vol = os.path.join(folder, "data", f"{stem}.vol")
@@ -171,7 +196,20 @@ def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: 
     for out in (path, vol):  # both checked before either is written
         refuse_folder(out)
     os.makedirs(os.path.join(folder, "data"), exist_ok=True)
-    write_vol(vol, scan.data.astype(np.float32))
+    data = scan.data
+    if one_voxel_axes_doubled(scan):
+        for axis in range(3):  # (Z, Y, X)
+            if data.shape[axis] == 1:
+                data = np.repeat(data, 2, axis=axis)
+        if not settings.shading.get("opacity_unit_distance"):
+            settings = replace(settings, shading=dict(settings.shading,
+                                                      opacity_unit_distance=f"{scan_voxel_length(scan):.9g}"))
+        ones = ", ".join("xyz"[a] for a in range(3) if scan.shape_xyz[a] == 1)
+        comment = (comment + "\n     " if comment else "") + (
+            f"its one-voxel axes ({ones}) are written as two equal voxels over the same box (Mitsuba cannot "
+            "place a rotated grid from its lookups along an axis of one voxel), and opacity_unit_distance "
+            "is the scan's own voxel length")
+    write_vol(vol, data.astype(np.float32))
     text = scene_xml(scan, f"data/{stem}.vol", tf, settings, comment)
     tmp = f"{path}.tmp{os.getpid()}"
     with open(tmp, "w", encoding="utf-8") as fh:
