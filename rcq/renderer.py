@@ -734,8 +734,15 @@ class VolumeRenderer:
                 "give it one channel (e.g. their luminance), or albedo 0 for absorption alone")
         if g.albedo_rgb is not None:  # else the first channel would scatter as a grey albedo, silently
             rgb = ", ".join(f"{v:.6g}" for v in g.albedo_rgb)
+            from rcq.volume.grid import GREY_ALBEDO_SPREAD
+
+            mean = sum(g.albedo_rgb) / len(g.albedo_rgb)
+            spread = (max(g.albedo_rgb) - min(g.albedo_rgb)) / max(abs(v) for v in g.albedo_rgb)
             raise SceneError(f"single scattering takes a grey albedo; the medium of {g.shape_id or 'a shape'!r} "
-                             f"has the RGB albedo ({rgb}): give one value (e.g. their luminance)")
+                             f"has the RGB albedo ({rgb}), whose channels differ by {100 * spread:.3g} % of the "
+                             f"largest (up to {100 * GREY_ALBEDO_SPREAD:g} % is taken as grey, their mean): give "
+                             f"one value, e.g. <float name=\"albedo\" value=\"{mean:.6g}\"/> (their mean), or "
+                             "albedo 0 for absorption alone")
         if g.phase_g is None:
             raise SceneError(
                 f"single scattering knows the 'isotropic' and 'hg' phase functions, not {g.phase_name}"

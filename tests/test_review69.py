@@ -1,6 +1,7 @@
 """Review 69: users' scans and media, as review 65 left them (one-voxel axes of rotated scans, flat
 spectra, the exact reference under a scattering medium)."""
 
+import re
 import warnings
 
 import numpy as np
@@ -78,3 +79,81 @@ def test_a_rotated_one_voxel_scan_keeps_its_voxel_length(tmp_path):
     two = _render_nii(tmp_path, "dot2", np.full((2, 2, 2), 50.0), _affine((2, 2, 2), (1, 1, 1)),
                       "--raycast", "opacity_unit_distance=1.5")
     np.testing.assert_allclose(one, two, atol=2e-4)
+
+
+def _sun_scene(albedo, integrator=None):
+    """An 8^3 blob (scale 4) in a cube on [-1, 1]^3 under a sun, its medium's ``albedo`` as given, 12x12."""
+    import mitsuba as mi
+
+    mi.set_variant("llvm_ad_rgb")
+    T = mi.ScalarTransform4f
+    n = 8
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1.0) - 0.5
+    blob = np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08).astype(np.float32)[..., None]
+    d = {"type": "scene", "integrator": integrator or {"type": "raycast", "samples_per_voxel": 4.0},
+         "sun": {"type": "directional", "direction": [-0.3, -1.0, -0.2], "irradiance": 3.0},
+         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                  "interior": {"type": "heterogeneous", "albedo": albedo, "scale": 4.0,
+                               "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(blob), "accel": False,
+                                           "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+         "sensor": {"type": "perspective", "fov": 40,
+                    "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}}}}
+    return mi.load_dict(d)
+
+
+def _render(scene):
+    import mitsuba as mi
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        img = np.array(mi.render(scene, spp=1, seed=3))
+    return img, [str(w.message) for w in caught]
+
+
+def test_a_flat_spectrum_albedo_scatters_as_the_mean_of_its_channels():
+    r"""``<spectrum name="albedo" value="400:0.6, 700:0.6"/>`` in llvm_ad_rgb: Mitsuba makes it RGB
+    (0.597205, 0.599854, 0.596945), 0.49 % apart. Before: refused wherever it scatters, "single scattering
+    takes a grey albedo ... has the RGB albedo (0.597205, 0.599854, 0.596945)", though the user wrote a grey
+    one. Now channels within 1 % of the largest are grey, their mean (0.598001): the image equals that of
+    <float name="albedo" value="0.598001"/> exactly (mean 0.0626, nonzero), and rgb channels 0.9 % apart
+    scatter too."""
+    import mitsuba as mi
+
+    from rcq.volume.grid import GREY_ALBEDO_SPREAD
+
+    flat = {"type": "spectrum", "value": [(400.0, 0.6), (700.0, 0.6)]}
+    albedo = np.array(mi.traverse(_sun_scene(flat))["cube.interior_medium.albedo.value.value"]).ravel()
+    img, said = _render(_sun_scene(flat))
+    ref, _ = _render(_sun_scene(float(albedo.astype(np.float64).mean())))
+    assert img.mean() > 0.01 and not said
+    np.testing.assert_allclose(img, ref, rtol=1e-6, atol=1e-7)
+    near = [0.6, 0.6 * (1 - 0.9 * GREY_ALBEDO_SPREAD), 0.6]
+    img, _ = _render(_sun_scene({"type": "rgb", "value": near}))
+    ref, _ = _render(_sun_scene(float(np.mean(near))))
+    np.testing.assert_allclose(img, ref, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("value", ["rgb", "ramp"])
+def test_an_albedo_whose_channels_differ_more_is_refused_with_what_to_write(value):
+    r"""An rgb albedo whose channels are 1.1 % apart (just past the tolerance), or the spectrum
+    "400:0.5, 700:0.7" (RGB 0.6585, 0.5952, 0.5247, 20 % apart), under a sun. Before: refused, "give one
+    value (e.g. their luminance)". Still refused; the message now says how far apart they are, the 1 %
+    taken as grey, and what to write: <float name="albedo" value="MEAN"/>."""
+    import mitsuba as mi
+
+    from rcq.errors import SceneError
+    from rcq.volume.grid import GREY_ALBEDO_SPREAD
+
+    albedo = ({"type": "rgb", "value": [0.6, 0.6 * (1 - 1.1 * GREY_ALBEDO_SPREAD), 0.6]} if value == "rgb" else
+              {"type": "spectrum", "value": [(400.0, 0.5), (700.0, 0.7)]})
+    scene = _sun_scene(albedo)
+    rgb = np.array(mi.traverse(scene)["cube.interior_medium.albedo.value.value"], dtype=np.float64).ravel()
+    with pytest.raises(Exception) as info:  # mi.render's RuntimeError, the SceneError its cause
+        mi.render(scene, spp=1)
+    inner = info.value
+    while inner.__cause__ is not None:
+        inner = inner.__cause__
+    assert isinstance(inner, SceneError), repr(inner)
+    assert re.search(r"differ by [0-9.]+ % of the largest \(up to 1 % is taken as grey", str(inner)), str(inner)
+    assert f'<float name="albedo" value="{rgb.mean():.6g}"/>' in str(inner)

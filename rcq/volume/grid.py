@@ -578,9 +578,30 @@ def _scale(params) -> float:
     return scale
 
 
+#: the relative spread (max - min) / max below which a constant albedo's channels are taken as grey, their mean.
+#: Mitsuba converts a flat spectrum to RGB unevenly: ``<spectrum name="albedo" value="400:0.6, 700:0.6"/>`` is
+#: (0.597205, 0.599854, 0.596945), a spread of 0.49 % (0.48 % at any level: the conversion is linear). Single
+#: scattering's radiance is linear in the albedo (sigma_t, hence every transmittance, does not depend on it), so
+#: with the mean m in place of channel c's a_c that channel's scattered light is off by |m - a_c| / a_c, at most
+#: (max - min) / min: 1.01 % at this tolerance, 0.49 % for the flat spectrum; absorption is unchanged.
+GREY_ALBEDO_SPREAD = 0.01
+
+
+def _constant_albedo(values) -> tuple[float, tuple | None]:
+    """(albedo, rgb) of a constant albedo's channels: one channel, equal ones, or ones within
+    :data:`GREY_ALBEDO_SPREAD` of each other give their mean and rgb None; others their first and all of them."""
+    values = np.asarray(values, dtype=np.float64).ravel()
+    if values.size <= 1 or np.ptp(values) == 0:
+        return float(values[0]), None
+    if np.ptp(values) <= GREY_ALBEDO_SPREAD * float(np.abs(values).max()):
+        return float(values.mean()), None
+    return float(values[0]), tuple(float(v) for v in values)
+
+
 def _albedo(params, default):
-    """The medium's constant albedo (its first channel; ``default`` when it is not constant), where its
-    channels differ (an ``rgb`` albedo) all of them (else None), and for an albedo ``gridvolume`` whose
+    """The medium's constant albedo (its first channel, or the mean of channels within
+    :data:`GREY_ALBEDO_SPREAD`; ``default`` when it is not constant), where its channels differ more (an ``rgb``
+    albedo) all of them (else None), and for an albedo ``gridvolume`` whose
     values vary its resolution and range (:attr:`Grid.albedo_grid`; its albedo None). A gridvolume holding
     one value in every voxel (per channel) is that constant: Mitsuba's lookup reads it everywhere, whatever
     its placement, filter and wrap mode (Mitsuba's example scenes and converters write constant fields so)."""
@@ -594,8 +615,7 @@ def _albedo(params, default):
             raise SceneError(f"the medium's 'albedo' grid holds {int((~np.isfinite(flat)).sum())} NaN/Inf "
                              "values; clean it (e.g. numpy.nan_to_num) before rendering")
         if np.array_equal(lo, hi):  # one value per channel in every voxel: a constant
-            rgb = tuple(float(v) for v in lo) if lo.size > 1 and np.ptp(lo) > 0 else None
-            return float(lo[0]), rgb, None
+            return (*_constant_albedo(lo), None)
         z, y, x = values.shape[:3]
         grey = bool(flat.shape[1] == 1 or np.all(flat == flat[:, :1]))
         return None, None, ((x, y, z), float(flat.min()), float(flat.max()), float(flat.mean(dtype=np.float64)),
@@ -605,8 +625,7 @@ def _albedo(params, default):
     values = np.array(params["albedo.value.value"], dtype=np.float64).ravel()
     if not np.all(np.isfinite(values)):  # as the scale: NaN would make every scattering pixel NaN
         raise SceneError(f"the medium's 'albedo' must be finite (got {', '.join(f'{v:g}' for v in values)})")
-    rgb = tuple(float(v) for v in values) if values.size > 1 and np.ptp(values) > 0 else None
-    return float(values[0]), rgb, None
+    return (*_constant_albedo(values), None)
 
 
 def _extremes(data: np.ndarray) -> tuple[float, float]:
