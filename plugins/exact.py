@@ -7,7 +7,8 @@ are taken. It renders ``L_env * exp(-tau)`` per camera ray, with the
 optical depth tau integrated exactly (float64) through the gridvolume's
 trilinear interpolant (:mod:`rcq.march.exact`): no sampling error along the
 ray, the same pixel sampling as any other integrator given the same sampler
-and seed. Only for absorption-only scenes (emission is not modelled); other
+and seed. Only for absorption-only scenes (emission is not modelled, and a
+medium's scattering is left out, with a warning once per scene); other
 shapes are not drawn.
 
 The medium is where volpath has it: inside its shape, clipped to the
@@ -109,6 +110,7 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
             if id(scene) != self._scene:
                 self._scene = id(scene)
                 warn_undrawn_shapes(scene, "rcq_exact")
+                self._warn_scattering(grids)
             for g in grids:
                 if g.wrap != "clamp" or g.filter != "trilinear":
                     raise OptionError(f"rcq_exact integrates a clamped trilinear gridvolume; this one's wrap_mode "
@@ -165,6 +167,22 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         # an rgba film's A by volpath's rule, as raycast's: 1 with an environment seen, else each sample
         # counts with the opacity 1 - T as probability (A was 1 in every pixel, also where rays miss)
         return L, VolumeRenderer.alpha_mask(scene, T, active, sampler, None, self._hide_emitters), []
+
+    @staticmethod
+    def _warn_scattering(grids) -> None:
+        """Once per scene: a medium that scatters (its albedo above 0) is rendered as absorption only (its
+        light scattered towards the camera, from the sun or the environment, is left out: a sun-lit scattering
+        cloud was a black image, without a word)."""
+        for g in grids:
+            if g.albedo_max > 0.0:
+                said = (f"albedo {g.albedo:.6g}" if g.albedo is not None and g.albedo_rgb is None else
+                        "an RGB albedo (" + ", ".join(f"{v:.6g}" for v in g.albedo_rgb) + ")"
+                        if g.albedo_rgb is not None else f"an albedo grid up to {g.albedo_max:.6g}")
+                warnings.warn(f"rcq_exact computes transmittance only (the environment times exp(-tau)); the "
+                              f"medium of {g.shape_id or 'a shape'!r} scatters ({said}), and the light it "
+                              "scatters (of the suns, lamps and environment) is left out of this image: render it "
+                              "with raycast (physical mode: single scattering) or volpath, or give the medium "
+                              "albedo 0", stacklevel=5)
 
     def _warn_origins_inside(self, scene, medium, o) -> None:
         """Once per scene, sensor medium and grids: rays that start inside a medium's shape while the sensor

@@ -157,3 +157,23 @@ def test_an_albedo_whose_channels_differ_more_is_refused_with_what_to_write(valu
     assert isinstance(inner, SceneError), repr(inner)
     assert re.search(r"differ by [0-9.]+ % of the largest \(up to 1 % is taken as grey", str(inner)), str(inner)
     assert f'<float name="albedo" value="{rgb.mean():.6g}"/>' in str(inner)
+
+
+def test_rcq_exact_warns_once_that_it_leaves_a_scattering_medium_out():
+    r"""The 8^3 blob (albedo 0.6) under a sun, rendered with ``{"type": "rcq_exact"}`` (the absorption-only
+    float64 reference). Before: image mean 0 (the sun's light reaches the camera only by scattering) and no
+    word. Now a warning, once per scene (a second render of it says nothing), names the medium's albedo and
+    that rcq_exact computes transmittance only; albedo 0 gets none."""
+    import mitsuba as mi
+
+    scene = _sun_scene(0.6, integrator={"type": "rcq_exact"})
+    img, said = _render(scene)
+    assert img.mean() == 0.0
+    assert len(said) == 1 and "transmittance only" in said[0] and "'cube' scatters (albedo 0.6)" in said[0], said
+    _, again = _render(scene)
+    assert again == []
+    integrator = mi.load_dict({"type": "rcq_exact"})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mi.render(_sun_scene(0.0), integrator=integrator, spp=1)
+    assert [str(w.message) for w in caught] == []
