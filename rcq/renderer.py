@@ -918,6 +918,13 @@ class VolumeRenderer:
             for key in ("sigma_t.data", "sigma_t.value.value", "scale"):
                 if key in params and dr.grad_enabled(params[key]):
                     out[key] = params[key]
+            data = out.get("sigma_t.data")
+            if data is not None and len(data.shape) == 4 and data.shape[3] != 1:
+                # rendered as its first channel (its channels equal); the gradient would be of one channel
+                raise OptionError(
+                    f"a gradient with respect to 'sigma_t.data' of {data.shape[3]} channels (shape "
+                    f"{tuple(data.shape)}) is not supported: the ray caster renders one channel; give the "
+                    "medium a (Z, Y, X, 1) tensor of one channel (e.g. data[..., :1]) and ask the gradient of it")
             for key, value in self.gradient_arrays.items():
                 if dr.grad_enabled(value):
                     out[key] = value

@@ -73,6 +73,6 @@ def test_nan_in_volume_is_rejected():
 
 def test_multichannel_grid_is_rejected():
     d = grid_scene(np.ones((4, 4, 4)))
-    d["cube"]["interior"]["sigma_t"]["data"] = mi.TensorXf(np.ones((4, 4, 4, 3), np.float32))
+    d["cube"]["interior"]["sigma_t"]["data"] = mi.TensorXf(np.ones((4, 4, 4, 3), np.float32) * [1, 0.5, 1])
     with pytest.raises(SceneError, match="3 channels; the ray caster needs one"):
         render(mi.load_dict(d))

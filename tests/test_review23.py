@@ -177,7 +177,7 @@ def test_an_rgb_tensor_assigned_to_the_grid_names_the_shape_to_give():
     params = mi.traverse(scene)
     key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
     g = np.array(params[key])
-    params[key] = mi.TensorXf(np.repeat(g, 3, axis=-1))
+    params[key] = mi.TensorXf(np.concatenate([g, 0.5 * g, g], axis=-1))  # channels that differ (review69)
     params.update()
     with pytest.raises(Exception) as info:
         mi.render(scene, spp=1)

@@ -177,3 +177,67 @@ def test_rcq_exact_warns_once_that_it_leaves_a_scattering_medium_out():
         warnings.simplefilter("always")
         mi.render(_sun_scene(0.0), integrator=integrator, spp=1)
     assert [str(w.message) for w in caught] == []
+
+
+def _blob_data(channels):
+    n = 8
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1.0) - 0.5
+    blob = np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08).astype(np.float32)[..., None]
+    return np.repeat(blob, channels, axis=-1)
+
+
+def _env_scene(data):
+    """The 8^3 blob of ``data`` ((Z, Y, X, C), scale 4) in a cube on [-1, 1]^3 in an environment of 0.5."""
+    import mitsuba as mi
+
+    mi.set_variant("llvm_ad_rgb")
+    T = mi.ScalarTransform4f
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 4.0},
+        "env": {"type": "constant", "radiance": 0.5},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "scale": 4.0,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data), "accel": False,
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}}}})
+
+
+def _innermost(exc):
+    while exc.__cause__ is not None:
+        exc = exc.__cause__
+    return exc
+
+
+def test_a_sigma_t_grid_of_three_equal_channels_renders_as_one():
+    r"""``mi.load_dict`` of the 8^3 blob whose gridvolume ``data`` is a TensorXf of shape (Z, Y, X, 3) with
+    three equal channels (a grey field kept as RGB, as ``mi.VolumeGrid`` of an RGB array or a converter writes
+    it), in an environment, with raycast. Before: refused, "the 'sigma_t' grid has 3 channels; the ray caster needs
+    one", where volpath renders it (as one channel). Now equal channels are the field: the image equals the
+    one-channel grid's exactly (mean 0.390 in an environment of 0.5). Channels
+    that differ are still refused, and a gradient asked of the 3-channel tensor is refused naming it (the
+    march reads one channel)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from rcq.errors import OptionError, SceneError
+
+    one, said = _render(_env_scene(_blob_data(1)))
+    three, said3 = _render(_env_scene(_blob_data(3)))
+    assert one.mean() > 0.1 and not said and not said3
+    np.testing.assert_array_equal(three, one)
+    coloured = _blob_data(3) * np.float32([1.0, 0.5, 0.2])
+    with pytest.raises(Exception) as info:
+        _render(_env_scene(coloured))
+    inner = _innermost(info.value)
+    assert isinstance(inner, SceneError), repr(inner)
+    assert "3 channels; the ray caster needs one" in str(inner) and "these differ" in str(inner), str(inner)
+    scene = _env_scene(_blob_data(3))
+    params = mi.traverse(scene)
+    dr.enable_grad(params["cube.interior_medium.sigma_t.data"])
+    params.update()
+    with pytest.raises(Exception) as info:
+        dr.backward(dr.mean(mi.render(scene, params=params, spp=1)))
+    inner = _innermost(info.value)
+    assert isinstance(inner, OptionError) and "(8, 8, 8, 3)" in str(inner) and "data[..., :1]" in str(inner)

@@ -547,6 +547,17 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
     return grid
 
 
+def _channels_equal(data: np.ndarray, block: int = 1 << 22) -> bool:
+    """Whether every channel of a (Z, Y, X, C) array equals the first in every voxel (NaN compares unequal:
+    refused as channels that differ, before the NaN check could name it), a few z slices at a time (a mask of
+    the whole grid was 400 MiB at 512^3 x 3)."""
+    z = data.shape[0]
+    step = max(1, block // max(1, int(np.prod(data.shape[1:]))))
+    return all(np.array_equal(data[k:k + step, ..., 1:], np.broadcast_to(data[k:k + step, ..., :1],
+                                                                          data[k:k + step, ..., 1:].shape))
+               for k in range(0, z, step))
+
+
 def _device_values(tensor):
     """The flat float32 device array of a ``sigma_t.data`` tensor of one channel (its values, detached),
     for :meth:`Grid.store`; None where it is not one."""
@@ -708,12 +719,15 @@ def _grid_of(shape, data_format: str) -> Grid:
     if data.ndim != 4:  # a (Z, Y, X) tensor left by params.update() after Mitsuba's own refusal of it
         raise SceneError(f"the 'sigma_t' grid has shape {tuple(data.shape)}: give mi.traverse's {key} a "
                          "(Z, Y, X, 1) tensor (one channel)")
-    if data.shape[3] != 1:
+    if data.shape[3] != 1 and not _channels_equal(data):
         raise SceneError(
-            f"the 'sigma_t' grid has {data.shape[3]} channels; the ray caster needs one "
-            "(a scalar field). Select one channel when writing the .vol file, or give "
+            f"the 'sigma_t' grid has {data.shape[3]} channels; the ray caster needs one (a scalar field; "
+            "channels equal in every voxel are taken as it), and these differ. Select one channel when writing "
+            "the .vol file, or give "
             f"mi.traverse's {key} a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})."
         )
+    if data.shape[3] != 1:  # equal channels (an RGB grid of a grey field): one is the field, as volpath has it
+        data, device = np.ascontiguousarray(data[..., :1]), None
     if 0 in data.shape[:3]:  # an empty tensor given through params.update() (XML cannot make one)
         raise SceneError(f"the 'sigma_t' grid is empty (shape {tuple(data.shape)}): give mi.traverse's "
                          f"{key} a (Z, Y, X, 1) tensor with at least one voxel along each axis")
