@@ -258,7 +258,8 @@ def test_a_scan_that_is_not_one_real_channel_is_refused_by_name(tmp_path, capsys
     (ball.astype(np.complex64)).tofile(tmp_path / "complex.raw")
     with open(tmp_path / "rgb.vol", "wb") as fh:  # Mitsuba's .vol: VOL, version 3, float32, X Y Z C, bbox
         fh.write(b"VOL" + bytes([3]) + struct.pack("<i", 1) + struct.pack("<4i", 7, 7, 7, 3)
-                 + struct.pack("<6f", 0, 0, 0, 1, 1, 1) + np.ones((7, 7, 7, 3), np.float32).tobytes())
+                 + struct.pack("<6f", 0, 0, 0, 1, 1, 1)
+                 + (np.ones((7, 7, 7, 3)) * [1, 0.5, 1]).astype(np.float32).tobytes())  # channels differ
     cases = {"complex.npy": "holds complex values", "empty.npy": "holds no voxels",
              "objects.npy": "could not be read as a NumPy array", "rgb.vol": "a volume file of 3 channels",
              "complex.raw": "holds complex values"}

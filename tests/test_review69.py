@@ -241,3 +241,39 @@ def test_a_sigma_t_grid_of_three_equal_channels_renders_as_one():
         dr.backward(dr.mean(mi.render(scene, params=params, spp=1)))
     inner = _innermost(info.value)
     assert isinstance(inner, OptionError) and "(8, 8, 8, 3)" in str(inner) and "data[..., :1]" in str(inner)
+
+
+def test_a_vol_file_of_three_equal_channels_renders_as_a_scan(tmp_path):
+    r"""``mi.VolumeGrid(np.repeat(blob[..., None], 3, -1)).write("grey3.vol")`` (an 8^3 blob, 0 to 100, kept as
+    three equal channels), ``rcq render grey3.vol``. Before: refused, "a volume file of 3 channels; rcq renders
+    one scalar channel", while the same file in a scene's gridvolume now renders. Now equal channels are read
+    as the one: the image equals that of the one-channel file exactly; a file whose channels differ is still
+    refused, saying they differ."""
+    import mitsuba as mi
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    mi.set_variant("llvm_ad_rgb")
+    blob = _blob_data(1)[..., 0] * 100
+    mi.VolumeGrid(blob).write(str(tmp_path / "grey1.vol"))
+    mi.VolumeGrid(np.repeat(blob[..., None], 3, -1)).write(str(tmp_path / "grey3.vol"))
+    mi.VolumeGrid(np.stack([blob, 0.5 * blob, blob], -1)).write(str(tmp_path / "rgb.vol"))
+    np.testing.assert_array_equal(read_scan(str(tmp_path / "grey3.vol")).data, blob)
+    one = _render_vol(tmp_path, "grey1.vol")
+    np.testing.assert_array_equal(_render_vol(tmp_path, "grey3.vol"), one)
+    assert one[..., 3].max() > 0.05
+    with pytest.raises(SceneError, match="a volume file of 3 channels that differ"):
+        read_scan(str(tmp_path / "rgb.vol"))
+
+
+def _render_vol(tmp_path, name):
+    import OpenEXR
+
+    from rcq import cli
+
+    out = tmp_path / f"{name}.exr"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert cli.main(["render", str(tmp_path / name), "-o", str(out), "--res", "24", "-q"]) == 0
+    return np.array(next(iter(OpenEXR.File(str(out)).channels().values())).pixels)

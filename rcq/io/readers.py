@@ -29,7 +29,7 @@ a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       each frame placed and rescaled by its functional groups)
 ``.npy``              NumPy, indexed ``[x, y, z]`` like nibabel's arrays;
                       ``spacing`` (default 1 mm), origin 0, axes along RAS
-``.vol``              Mitsuba's grid (one channel; its header's box unused, as by Mitsuba 3's
+``.vol``              Mitsuba's grid (one channel, or equal ones; its header's box unused, as by Mitsuba 3's
                       gridvolume, with a warning naming the spacing it gives); ``spacing`` as for ``.npy``
 anything else         raw: ``shape=(X, Y, Z)``, ``dtype``, ``byte_order``,
                       ``spacing``, ``offset`` (header bytes to skip); a ``.raw``
@@ -1594,9 +1594,6 @@ def _read_vol(path: str, spacing=None) -> np.ndarray:
     from rcq.io.volfile import HEADER, check_vol
 
     x, y, z, c = check_vol(path)
-    if c != 1:
-        raise SceneError(f"scan {path!r}: a volume file of {c} channels; rcq renders one scalar channel "
-                         "(write one channel, e.g. its magnitude)")
     with open(path, "rb") as fh:
         box = np.array(HEADER.unpack(fh.read(HEADER.size))[-6:], dtype=np.float64).reshape(2, 3)
     size = box[1] - box[0]
@@ -1612,6 +1609,14 @@ def _read_vol(path: str, spacing=None) -> np.ndarray:
                           "read as 1 mm cubes; to render them at the box's size, give spacing "
                           f"{','.join(f'{v:.6g}' for v in voxel)} (--spacing)", stacklevel=3)
     arr = np.fromfile(path, dtype="<f4", offset=HEADER.size).reshape(z, y, x, c)
+    if c != 1:  # equal channels (mi.VolumeGrid of a grey RGB array) are that channel, as for a scene's gridvolume
+        from rcq.volume.grid import _channels_equal
+
+        if not _channels_equal(arr):
+            raise SceneError(f"scan {path!r}: a volume file of {c} channels that differ; rcq renders one scalar "
+                             "channel (write one channel, e.g. its magnitude); channels equal in every voxel are "
+                             "read as it")
+        return np.ascontiguousarray(arr[..., 0])
     return arr[..., 0]
 
 
