@@ -277,3 +277,28 @@ def _render_vol(tmp_path, name):
         warnings.simplefilter("ignore")
         assert cli.main(["render", str(tmp_path / name), "-o", str(out), "--res", "24", "-q"]) == 0
     return np.array(next(iter(OpenEXR.File(str(out)).channels().values())).pixels)
+
+
+def test_a_flat_spectrum_extinction_is_refused_with_the_value_to_write():
+    r"""A homogeneous medium with ``<spectrum name="sigma_t" value="400:1, 700:1"/>`` in llvm_ad_rgb: Mitsuba
+    makes it (0.995342, 0.999756, 0.994909). Before: refused, "give one extinction for every channel: <float
+    name="sigma_t" value="..."/>", leaving the user to guess why a flat spectrum is not one value. Still
+    refused (an extinction's channels, unlike an albedo's, change the transmittance by |d sigma| L, without
+    bound in the optical depth), now with the value: <float name="sigma_t" value="0.996669"/> (their mean),
+    their spread (0.485 %) and that a flat <spectrum> comes out of Mitsuba's RGB conversion so."""
+    import mitsuba as mi
+
+    from rcq.errors import SceneError
+
+    scene = _sun_scene(0.0)
+    d = {"type": "scene", "integrator": {"type": "raycast"}, "sensor": scene.sensors()[0],
+         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                  "interior": {"type": "homogeneous", "albedo": 0.0,
+                               "sigma_t": {"type": "spectrum", "value": [(400.0, 1.0), (700.0, 1.0)]}}}}
+    scene = mi.load_dict(d)
+    with pytest.raises(Exception) as info:
+        mi.render(scene, spp=1)
+    inner = _innermost(info.value)
+    assert isinstance(inner, SceneError), repr(inner)
+    assert '<float name="sigma_t" value="0.996669"/> (their mean; they differ by 0.485 % of the largest, as a ' \
+           "flat <spectrum> comes out of Mitsuba's RGB conversion)" in str(inner), str(inner)

@@ -367,8 +367,18 @@ def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
         sigma = sigma[:1]
     if sigma.size != 1 or not np.isfinite(sigma[0]):
         who = f" (shape {shape.id()!r})" if shape.id() else ""
-        fix = ("; give one extinction for every channel: <float name=\"sigma_t\" value=\"...\"/>, or an <rgb> "
-               "of equal values (with 'scale' for values above 1)") if sigma.size > 1 else ""
+        fix = ""
+        if sigma.size > 1 and np.all(np.isfinite(sigma)):
+            # a flat <spectrum> comes out uneven in RGB variants (400:1, 700:1 -> 0.995342, 0.999756, 0.994909):
+            # what to write is the one value meant (their mean here), not "..."
+            spread = float(np.ptp(sigma) / max(np.abs(sigma).max(), 1e-300))
+            fix = (f"; give one extinction for every channel: <float name=\"sigma_t\" value=\"{sigma.mean():.6g}\"/> "
+                   f"(their mean; they differ by {100 * spread:.3g} % of the largest"
+                   + (", as a flat <spectrum> comes out of Mitsuba's RGB conversion" if spread < 0.01 else "")
+                   + "), or an <rgb> of equal values (with 'scale' for values above 1)")
+        elif sigma.size > 1:
+            fix = ("; give one extinction for every channel: <float name=\"sigma_t\" value=\"...\"/>, or an <rgb> "
+                   "of equal values (with 'scale' for values above 1)")
         got = [float(f"{v:.6g}") for v in sigma]
         raise SceneError(f"a homogeneous medium needs one finite 'sigma_t' value (got {got}){who}; "
                          f"the ray caster needs a scalar extinction{fix}")
