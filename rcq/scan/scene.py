@@ -161,16 +161,18 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
 
 
 def one_voxel_axes_doubled(scan: Scan) -> bool:
-    """Whether the scene writes the scan's one-voxel axes as two equal voxels: a scan with an axis of one voxel
-    whose placement is oblique (a direction off the world's axes). Mitsuba's lookups along a one-voxel axis do
-    not depend on the position, so the grid's placement there cannot be read back from Mitsuba
-    (:mod:`rcq.volume.placement` completes it from the bounding box, which works for axis-aligned grids only,
-    and a rotated grid with two such axes is refused). Two equal voxels over the same box give the same
-    lookups, and their placement can be read."""
+    """Whether the scene writes the scan's one-voxel axes as two equal voxels: a scan with two or three axes of
+    one voxel whose placement is oblique (a direction off the world's axes). Mitsuba's lookups along a
+    one-voxel axis do not depend on the position, so the grid's placement there cannot be read back from
+    Mitsuba: :mod:`rcq.volume.placement` completes one such axis from the others and the bounding box, but
+    with two it refuses a rotated grid, and with three it takes the world-aligned bounding box (a rotated
+    voxel's h was that box's). Two equal voxels over the same box give the same lookups, and their placement
+    can be read. (A scan with one such axis is left as it is: it is placed, and doubling it would halve h,
+    the step of ``samples_per_voxel``, for nothing.)"""
     d = np.asarray(scan.direction, dtype=np.float64)
     d = d / np.linalg.norm(d, axis=0)
     oblique = bool(np.any(np.sort(np.abs(d), axis=0)[:2] > 1e-6))
-    return oblique and min(scan.shape_xyz) == 1
+    return oblique and sum(n == 1 for n in scan.shape_xyz) >= 2
 
 
 def scan_voxel_length(scan: Scan) -> float:
@@ -184,7 +186,7 @@ def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: 
                 comment: str = "") -> str:
     """Write ``path`` (XML) and its data ``data/<stem>.vol`` beside it; returns the .vol's path.
 
-    An oblique scan with a one-voxel axis (:func:`one_voxel_axes_doubled`) is written with each such axis
+    An oblique scan with two or three one-voxel axes (:func:`one_voxel_axes_doubled`) is written with each such axis
     repeated (two equal voxels over the same box; ``to_world`` unchanged), and raycast's
     ``opacity_unit_distance`` pinned to the scan's own voxel length (:func:`scan_voxel_length`) where the
     settings leave it to h, so that the TF's opacities keep their meaning (the doubled grid's h is half)."""
