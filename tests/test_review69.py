@@ -302,3 +302,23 @@ def test_a_flat_spectrum_extinction_is_refused_with_the_value_to_write():
     assert isinstance(inner, SceneError), repr(inner)
     assert '<float name="sigma_t" value="0.996669"/> (their mean; they differ by 0.485 % of the largest, as a ' \
            "flat <spectrum> comes out of Mitsuba's RGB conversion)" in str(inner), str(inner)
+
+
+def test_opacity_correction_off_on_a_doubled_scan_says_what_to_add(tmp_path, capsys):
+    r"""The rotated 1 x 1 x 12 NIfTI, ``rcq render line.nii --raycast opacity_correction=false``. Before this
+    review: refused over its placement; with its axes doubled (the scene pins opacity_unit_distance=1.5):
+    "raycast: 'opacity_unit_distance' is the length ...: leave one of them at its default", an option the
+    user never set. Now the error says the scene rcq wrote sets it (1.5 mm, and why) and to add
+    --raycast opacity_unit_distance=0, with which it renders."""
+    import nibabel as nib
+
+    from rcq import cli
+
+    d = np.linspace(10, 100, 12).reshape(1, 1, 12).astype(np.float32)
+    nib.Nifti1Image(d, _affine((1, 1, 12))).to_filename(tmp_path / "line.nii")
+    args = ["render", str(tmp_path / "line.nii"), "-o", str(tmp_path / "o.png"), "--res", "16", "-q",
+            "--raycast", "opacity_correction=false"]
+    assert cli.main(args) != 0
+    err = capsys.readouterr().err
+    assert "opacity_unit_distance=1.5 mm" in err and "add --raycast opacity_unit_distance=0" in err, err
+    assert cli.main(args + ["--raycast", "opacity_unit_distance=0"]) == 0, capsys.readouterr().err

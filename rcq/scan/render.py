@@ -148,7 +148,20 @@ def _load(xml_path: str, raycast: dict | None = None):
 
     scene = load_scene(xml_path)
     if raycast:
-        scene.integrator().renderer.set_options(**raycast)
+        renderer = scene.integrator().renderer
+        u = renderer.options.opacity_unit_distance
+        if (u > 0 and "opacity_unit_distance" not in raycast
+                and str(raycast.get("opacity_correction", "true")).lower() in ("false", "0")):
+            # the scene's own opacity_unit_distance (the preset's, or the scan's voxel length where its one-voxel
+            # axes are written as two voxels) was refused as if the user had set it
+            raise OptionError(
+                f"--raycast opacity_correction=false: the scene rcq writes for this scan gives its transfer "
+                f"function's opacities per opacity_unit_distance={u:g} mm (its preset's, or the scan's voxel "
+                "length where its one-voxel axes are written as two voxels), and opacity_correction=false gives "
+                "every sample its TF opacity whatever its length; add --raycast opacity_unit_distance=0 (each "
+                "sample's opacity as the TF gives it, samples h/samples_per_voxel apart, h the written grid's "
+                "smallest voxel)")
+        renderer.set_options(**raycast)
     return scene
 
 
