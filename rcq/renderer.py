@@ -751,8 +751,12 @@ class VolumeRenderer:
         if len(self._grids) > 1 or len(g.shapes) > 1:
             exit = self._media_exit(scene, g)
         # a grey albedo grid: each sample's albedo read from the medium (its largest value bounds the colours)
-        return Scattering(g.albedo_max, float(g.phase_g), exit, environment,
-                          medium=g.medium if g.albedo is None else None)
+        medium = g.medium if g.albedo is None else None
+        if medium is not None and g.albedo_grid is not None and g.albedo_grid[4] == "mean":
+            from rcq.march.scatter import ChannelMeanAlbedo
+
+            medium = ChannelMeanAlbedo(g.medium)  # channels within GREY_ALBEDO_SPREAD: their mean scatters
+        return Scattering(g.albedo_max, float(g.phase_g), exit, environment, medium=medium)
 
     def _media_exit(self, scene, g: Grid) -> MediaExit:
         """Shadow rays from ``g``'s samples through every volume (each at its own shadow step)."""

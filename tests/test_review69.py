@@ -322,3 +322,28 @@ def test_opacity_correction_off_on_a_doubled_scan_says_what_to_add(tmp_path, cap
     err = capsys.readouterr().err
     assert "opacity_unit_distance=1.5 mm" in err and "add --raycast opacity_unit_distance=0" in err, err
     assert cli.main(args + ["--raycast", "opacity_unit_distance=0"]) == 0, capsys.readouterr().err
+
+
+def test_an_albedo_grid_of_nearly_equal_channels_scatters_as_their_mean():
+    r"""An albedo ``gridvolume`` of 3 channels that vary over the blob, each a flat spectrum's RGB (the
+    channels times 0.995342, 0.999756, 0.994909: 0.49 % apart), under a sun. Before: refused, "an albedo
+    gridvolume ... whose channels differ", though a constant albedo 0.49 % apart now scatters as its mean.
+    Now the grid scatters by the mean of its channels at each sample: the image equals that of the
+    one-channel grid of their mean (max relative difference measured 1.5e-7); channels 2 % apart are still
+    refused."""
+    from rcq.errors import SceneError
+
+    base = 0.3 + 0.5 * _blob_data(1)
+    near = base * np.float32([0.995342, 0.999756, 0.994909])
+    import mitsuba as mi
+
+    def grid(d):
+        return {"type": "gridvolume", "data": mi.TensorXf(d.astype(np.float32)), "accel": False}
+
+    img, said = _render(_sun_scene(grid(near)))
+    ref, _ = _render(_sun_scene(grid(near.astype(np.float64).mean(-1, keepdims=True))))
+    assert img.mean() > 0.01 and not said
+    np.testing.assert_allclose(img, ref, rtol=1e-5, atol=1e-7)
+    with pytest.raises(Exception) as info:
+        _render(_sun_scene(grid(base * np.float32([1.0, 0.98, 1.0]))))
+    assert isinstance(_innermost(info.value), SceneError), repr(info.value)

@@ -301,14 +301,33 @@ def make_shadow(grid: Grid, dt, exit: ShapeExit | MediaExit | None = None):
     return lambda x, w, t_max, weight=None: shape_shadow_transmittance(grid, exit, x, w, t_max, dt, M, weight)
 
 
+@dataclass(frozen=True, eq=False)
+class ChannelMeanAlbedo:
+    """A medium whose albedo gridvolume's channels lie within ``GREY_ALBEDO_SPREAD`` of each other in every voxel
+    (:attr:`rcq.volume.grid.Grid.albedo_grid`): :func:`albedo_at` reads the mean of its channels."""
+
+    medium: object
+
+    def __eq__(self, other):
+        return isinstance(other, ChannelMeanAlbedo) and other.medium.ptr == self.medium.ptr
+
+    def __hash__(self):
+        return hash(("ChannelMeanAlbedo", self.medium.ptr))
+
+
 def albedo_at(medium, x):
     """The albedo of ``medium`` at world points x, as volpath reads it at a scattering event: Mitsuba's
     sigma_s / sigma_t there (``get_scattering_coefficients``: the albedo volume's lookup, whatever its own
     placement, filter and wrap mode), first channel (a grey grid); 0 where sigma_t is 0 (nothing scatters)."""
+    mean = isinstance(medium, ChannelMeanAlbedo)
+    medium = medium.medium if mean else medium
     mei = dr.zeros(mi.MediumInteraction3f, dr.width(x))
     mei.p = mi.Point3f(dr.detach(x))
     sigma_s, _, sigma_t = medium.get_scattering_coefficients(mei)
     s, t = dr.detach(sigma_s[0]), dr.detach(sigma_t[0])
+    if mean and dr.size_v(sigma_s) > 1:  # sigma_t grey (one channel): the channels' mean albedo times it
+        n = dr.size_v(sigma_s)
+        s = dr.detach(sum((sigma_s[i] for i in range(1, n)), sigma_s[0])) / n
     return dr.select(t != 0.0, s / dr.select(t != 0.0, t, 1.0), 0.0)
 
 

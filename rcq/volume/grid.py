@@ -61,7 +61,8 @@ class Grid:
     albedo_rgb: tuple | None = None
     #: an albedo ``gridvolume`` whose values vary: its (x, y, z) resolution, smallest, largest and mean value,
     #: and whether its channels are equal in every voxel (grey: single scattering reads it at each sample; a
-    #: coloured one is refused), else None
+    #: coloured one is refused; ``"mean"``: within :data:`GREY_ALBEDO_SPREAD` in every voxel, their mean read),
+    #: else None
     albedo_grid: tuple | None = None
     shape_id: str = ""
     #: what the lookup reads beyond the box: the gridvolume's wrap_mode, read from its lookups
@@ -639,6 +640,8 @@ def _albedo(params, default):
             return (*_constant_albedo(lo), None)
         z, y, x = values.shape[:3]
         grey = bool(flat.shape[1] == 1 or np.all(flat == flat[:, :1]))
+        if not grey and np.all(np.ptp(flat, axis=1) <= GREY_ALBEDO_SPREAD * np.abs(flat).max(axis=1)):
+            grey = "mean"  # channels within GREY_ALBEDO_SPREAD of each other in every voxel: their mean scatters
         return None, None, ((x, y, z), float(flat.min()), float(flat.max()), float(flat.mean(dtype=np.float64)),
                             grey)
     if "albedo.value.value" not in params:
