@@ -734,8 +734,15 @@ class VolumeRenderer:
                 "give it one channel (e.g. their luminance), or albedo 0 for absorption alone")
         if g.albedo_rgb is not None:  # else the first channel would scatter as a grey albedo, silently
             rgb = ", ".join(f"{v:.6g}" for v in g.albedo_rgb)
+            from rcq.volume.grid import GREY_ALBEDO_SPREAD
+
+            mean = sum(g.albedo_rgb) / len(g.albedo_rgb)
+            spread = (max(g.albedo_rgb) - min(g.albedo_rgb)) / max(abs(v) for v in g.albedo_rgb)
             raise SceneError(f"single scattering takes a grey albedo; the medium of {g.shape_id or 'a shape'!r} "
-                             f"has the RGB albedo ({rgb}): give one value (e.g. their luminance)")
+                             f"has the RGB albedo ({rgb}), whose channels differ by {100 * spread:.3g} % of the "
+                             f"largest (up to {100 * GREY_ALBEDO_SPREAD:g} % is taken as grey, their mean): give "
+                             f"one value, e.g. <float name=\"albedo\" value=\"{mean:.6g}\"/> (their mean), or "
+                             "albedo 0 for absorption alone")
         if g.phase_g is None:
             raise SceneError(
                 f"single scattering knows the 'isotropic' and 'hg' phase functions, not {g.phase_name}"
@@ -744,8 +751,12 @@ class VolumeRenderer:
         if len(self._grids) > 1 or len(g.shapes) > 1:
             exit = self._media_exit(scene, g)
         # a grey albedo grid: each sample's albedo read from the medium (its largest value bounds the colours)
-        return Scattering(g.albedo_max, float(g.phase_g), exit, environment,
-                          medium=g.medium if g.albedo is None else None)
+        medium = g.medium if g.albedo is None else None
+        if medium is not None and g.albedo_grid is not None and g.albedo_grid[4] == "mean":
+            from rcq.march.scatter import ChannelMeanAlbedo
+
+            medium = ChannelMeanAlbedo(g.medium)  # channels within GREY_ALBEDO_SPREAD: their mean scatters
+        return Scattering(g.albedo_max, float(g.phase_g), exit, environment, medium=medium)
 
     def _media_exit(self, scene, g: Grid) -> MediaExit:
         """Shadow rays from ``g``'s samples through every volume (each at its own shadow step)."""
@@ -911,6 +922,13 @@ class VolumeRenderer:
             for key in ("sigma_t.data", "sigma_t.value.value", "scale"):
                 if key in params and dr.grad_enabled(params[key]):
                     out[key] = params[key]
+            data = out.get("sigma_t.data")
+            if data is not None and len(data.shape) == 4 and data.shape[3] != 1:
+                # rendered as its first channel (its channels equal); the gradient would be of one channel
+                raise OptionError(
+                    f"a gradient with respect to 'sigma_t.data' of {data.shape[3]} channels (shape "
+                    f"{tuple(data.shape)}) is not supported: the ray caster renders one channel; give the "
+                    "medium a (Z, Y, X, 1) tensor of one channel (e.g. data[..., :1]) and ask the gradient of it")
             for key, value in self.gradient_arrays.items():
                 if dr.grad_enabled(value):
                     out[key] = value

@@ -61,7 +61,8 @@ class Grid:
     albedo_rgb: tuple | None = None
     #: an albedo ``gridvolume`` whose values vary: its (x, y, z) resolution, smallest, largest and mean value,
     #: and whether its channels are equal in every voxel (grey: single scattering reads it at each sample; a
-    #: coloured one is refused), else None
+    #: coloured one is refused; ``"mean"``: within :data:`GREY_ALBEDO_SPREAD` in every voxel, their mean read),
+    #: else None
     albedo_grid: tuple | None = None
     shape_id: str = ""
     #: what the lookup reads beyond the box: the gridvolume's wrap_mode, read from its lookups
@@ -367,8 +368,18 @@ def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
         sigma = sigma[:1]
     if sigma.size != 1 or not np.isfinite(sigma[0]):
         who = f" (shape {shape.id()!r})" if shape.id() else ""
-        fix = ("; give one extinction for every channel: <float name=\"sigma_t\" value=\"...\"/>, or an <rgb> "
-               "of equal values (with 'scale' for values above 1)") if sigma.size > 1 else ""
+        fix = ""
+        if sigma.size > 1 and np.all(np.isfinite(sigma)):
+            # a flat <spectrum> comes out uneven in RGB variants (400:1, 700:1 -> 0.995342, 0.999756, 0.994909):
+            # what to write is the one value meant (their mean here), not "..."
+            spread = float(np.ptp(sigma) / max(np.abs(sigma).max(), 1e-300))
+            fix = (f"; give one extinction for every channel: <float name=\"sigma_t\" value=\"{sigma.mean():.6g}\"/> "
+                   f"(their mean; they differ by {100 * spread:.3g} % of the largest"
+                   + (", as a flat <spectrum> comes out of Mitsuba's RGB conversion" if spread < 0.01 else "")
+                   + "), or an <rgb> of equal values (with 'scale' for values above 1)")
+        elif sigma.size > 1:
+            fix = ("; give one extinction for every channel: <float name=\"sigma_t\" value=\"...\"/>, or an <rgb> "
+                   "of equal values (with 'scale' for values above 1)")
         got = [float(f"{v:.6g}") for v in sigma]
         raise SceneError(f"a homogeneous medium needs one finite 'sigma_t' value (got {got}){who}; "
                          f"the ray caster needs a scalar extinction{fix}")
@@ -573,6 +584,17 @@ def _host_values(tensor) -> np.ndarray:
     return np.array(tensor, dtype=np.float32)
 
 
+def _channels_equal(data: np.ndarray, block: int = 1 << 22) -> bool:
+    """Whether every channel of a (Z, Y, X, C) array equals the first in every voxel (NaN compares unequal:
+    refused as channels that differ, before the NaN check could name it), a few z slices at a time (a mask of
+    the whole grid was 400 MiB at 512^3 x 3)."""
+    z = data.shape[0]
+    step = max(1, block // max(1, int(np.prod(data.shape[1:]))))
+    return all(np.array_equal(data[k:k + step, ..., 1:], np.broadcast_to(data[k:k + step, ..., :1],
+                                                                          data[k:k + step, ..., 1:].shape))
+               for k in range(0, z, step))
+
+
 def _device_values(tensor):
     """The flat float32 device array of a ``sigma_t.data`` tensor of one channel (its values, detached),
     for :meth:`Grid.store`; None where it is not one."""
@@ -604,9 +626,30 @@ def _scale(params) -> float:
     return scale
 
 
+#: the relative spread (max - min) / max below which a constant albedo's channels are taken as grey, their mean.
+#: Mitsuba converts a flat spectrum to RGB unevenly: ``<spectrum name="albedo" value="400:0.6, 700:0.6"/>`` is
+#: (0.597205, 0.599854, 0.596945), a spread of 0.49 % (0.48 % at any level: the conversion is linear). Single
+#: scattering's radiance is linear in the albedo (sigma_t, hence every transmittance, does not depend on it), so
+#: with the mean m in place of channel c's a_c that channel's scattered light is off by |m - a_c| / a_c, at most
+#: (max - min) / min: 1.01 % at this tolerance, 0.49 % for the flat spectrum; absorption is unchanged.
+GREY_ALBEDO_SPREAD = 0.01
+
+
+def _constant_albedo(values) -> tuple[float, tuple | None]:
+    """(albedo, rgb) of a constant albedo's channels: one channel, equal ones, or ones within
+    :data:`GREY_ALBEDO_SPREAD` of each other give their mean and rgb None; others their first and all of them."""
+    values = np.asarray(values, dtype=np.float64).ravel()
+    if values.size <= 1 or np.ptp(values) == 0:
+        return float(values[0]), None
+    if np.ptp(values) <= GREY_ALBEDO_SPREAD * float(np.abs(values).max()):
+        return float(values.mean()), None
+    return float(values[0]), tuple(float(v) for v in values)
+
+
 def _albedo(params, default):
-    """The medium's constant albedo (its first channel; ``default`` when it is not constant), where its
-    channels differ (an ``rgb`` albedo) all of them (else None), and for an albedo ``gridvolume`` whose
+    """The medium's constant albedo (its first channel, or the mean of channels within
+    :data:`GREY_ALBEDO_SPREAD`; ``default`` when it is not constant), where its channels differ more (an ``rgb``
+    albedo) all of them (else None), and for an albedo ``gridvolume`` whose
     values vary its resolution and range (:attr:`Grid.albedo_grid`; its albedo None). A gridvolume holding
     one value in every voxel (per channel) is that constant: Mitsuba's lookup reads it everywhere, whatever
     its placement, filter and wrap mode (Mitsuba's example scenes and converters write constant fields so)."""
@@ -620,10 +663,11 @@ def _albedo(params, default):
             raise SceneError(f"the medium's 'albedo' grid holds {int((~np.isfinite(flat)).sum())} NaN/Inf "
                              "values; clean it (e.g. numpy.nan_to_num) before rendering")
         if np.array_equal(lo, hi):  # one value per channel in every voxel: a constant
-            rgb = tuple(float(v) for v in lo) if lo.size > 1 and np.ptp(lo) > 0 else None
-            return float(lo[0]), rgb, None
+            return (*_constant_albedo(lo), None)
         z, y, x = values.shape[:3]
         grey = bool(flat.shape[1] == 1 or np.all(flat == flat[:, :1]))
+        if not grey and np.all(np.ptp(flat, axis=1) <= GREY_ALBEDO_SPREAD * np.abs(flat).max(axis=1)):
+            grey = "mean"  # channels within GREY_ALBEDO_SPREAD of each other in every voxel: their mean scatters
         return None, None, ((x, y, z), float(flat.min()), float(flat.max()), float(flat.mean(dtype=np.float64)),
                             grey)
     if "albedo.value.value" not in params:
@@ -631,8 +675,7 @@ def _albedo(params, default):
     values = np.array(params["albedo.value.value"], dtype=np.float64).ravel()
     if not np.all(np.isfinite(values)):  # as the scale: NaN would make every scattering pixel NaN
         raise SceneError(f"the medium's 'albedo' must be finite (got {', '.join(f'{v:g}' for v in values)})")
-    rgb = tuple(float(v) for v in values) if values.size > 1 and np.ptp(values) > 0 else None
-    return float(values[0]), rgb, None
+    return (*_constant_albedo(values), None)
 
 
 def _extremes(data: np.ndarray) -> tuple[float, float]:
@@ -715,12 +758,15 @@ def _grid_of(shape, data_format: str) -> Grid:
     if data.ndim != 4:  # a (Z, Y, X) tensor left by params.update() after Mitsuba's own refusal of it
         raise SceneError(f"the 'sigma_t' grid has shape {tuple(data.shape)}: give mi.traverse's {key} a "
                          "(Z, Y, X, 1) tensor (one channel)")
-    if data.shape[3] != 1:
+    if data.shape[3] != 1 and not _channels_equal(data):
         raise SceneError(
-            f"the 'sigma_t' grid has {data.shape[3]} channels; the ray caster needs one "
-            "(a scalar field). Select one channel when writing the .vol file, or give "
+            f"the 'sigma_t' grid has {data.shape[3]} channels; the ray caster needs one (a scalar field; "
+            "channels equal in every voxel are taken as it), and these differ. Select one channel when writing "
+            "the .vol file, or give "
             f"mi.traverse's {key} a (Z, Y, X, 1) tensor (got shape {tuple(data.shape)})."
         )
+    if data.shape[3] != 1:  # equal channels (an RGB grid of a grey field): one is the field, as volpath has it
+        data, device = np.ascontiguousarray(data[..., :1]), None
     if 0 in data.shape[:3]:  # an empty tensor given through params.update() (XML cannot make one)
         raise SceneError(f"the 'sigma_t' grid is empty (shape {tuple(data.shape)}): give mi.traverse's "
                          f"{key} a (Z, Y, X, 1) tensor with at least one voxel along each axis")
