@@ -148,21 +148,27 @@ def _load(xml_path: str, raycast: dict | None = None):
 
     scene = load_scene(xml_path)
     if raycast:
-        renderer = scene.integrator().renderer
-        u = renderer.options.opacity_unit_distance
-        if (u > 0 and "opacity_unit_distance" not in raycast
-                and str(raycast.get("opacity_correction", "true")).lower() in ("false", "0")):
-            # the scene's own opacity_unit_distance (the preset's, or the scan's voxel length where its one-voxel
-            # axes are written as two voxels) was refused as if the user had set it
-            raise OptionError(
-                f"--raycast opacity_correction=false: the scene rcq writes for this scan gives its transfer "
-                f"function's opacities per opacity_unit_distance={u:g} mm (its preset's, or the scan's voxel "
-                "length where its one-voxel axes are written as two voxels), and opacity_correction=false gives "
-                "every sample its TF opacity whatever its length; add --raycast opacity_unit_distance=0 (each "
-                "sample's opacity as the TF gives it, samples h/samples_per_voxel apart, h the written grid's "
-                "smallest voxel)")
-        renderer.set_options(**raycast)
+        _set_raycast(scene, raycast)
     return scene
+
+
+def _set_raycast(scene, raycast: dict) -> None:
+    """``--raycast`` options set on a scan's scene, the scene's own ``opacity_unit_distance`` named where
+    ``opacity_correction=false`` would be refused over it."""
+    renderer = scene.integrator().renderer
+    u = renderer.options.opacity_unit_distance
+    if (u > 0 and "opacity_unit_distance" not in raycast
+            and str(raycast.get("opacity_correction", "true")).lower() in ("false", "0")):
+        # the scene's own opacity_unit_distance (the preset's, or the scan's voxel length where its one-voxel
+        # axes are written as two voxels) was refused as if the user had set it
+        raise OptionError(
+            f"--raycast opacity_correction=false: the scene rcq writes for this scan gives its transfer "
+            f"function's opacities per opacity_unit_distance={u:g} mm (its preset's, or the scan's voxel "
+            "length where its one-voxel axes are written as two voxels), and opacity_correction=false gives "
+            "every sample its TF opacity whatever its length; add --raycast opacity_unit_distance=0 (each "
+            "sample's opacity as the TF gives it, samples h/samples_per_voxel apart, h the written grid's "
+            "smallest voxel)")
+    renderer.set_options(**raycast)
 
 
 def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
@@ -178,7 +184,7 @@ def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
     # the image is the same wherever the scan lies; the scene written by rcq scene, loaded without writing it
     scene = load_scene(centred(prep.scan), prep.tf, prep.settings)
     if raycast:
-        scene.integrator().renderer.set_options(**raycast)
+        _set_raycast(scene, raycast)
     img = render(scene, spp=prep.settings.spp)
     if out:
         write_image(out, img, alpha=alpha)
@@ -309,7 +315,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
 
             scene = load_scene(prep.scan, prep.tf, prep.settings)
             if raycast:
-                scene.integrator().renderer.set_options(**raycast)
+                _set_raycast(scene, raycast)
             params = mi.traverse(scene)
             results = ((k, _turn(scene, params, looks[k], s.spp)) for k in todo)
             ex = contextlib.nullcontext()

@@ -182,6 +182,26 @@ def scan_voxel_length(scan: Scan) -> float:
     return float((np.linalg.norm(cols, axis=0) / np.asarray(scan.shape_xyz, dtype=np.float64)).min())
 
 
+def _as_written(scan: Scan, settings: SceneSettings, comment: str = ""):
+    """``(data, settings, comment)`` of the scene :func:`write_scene` writes and :func:`load_scene` loads: an
+    oblique scan's one-voxel axes doubled (:func:`one_voxel_axes_doubled`), with the pinned
+    ``opacity_unit_distance`` and the note saying so."""
+    data = scan.data
+    if one_voxel_axes_doubled(scan):
+        for axis in range(3):  # (Z, Y, X)
+            if data.shape[axis] == 1:
+                data = np.repeat(data, 2, axis=axis)
+        if not settings.shading.get("opacity_unit_distance"):
+            settings = replace(settings, shading=dict(settings.shading,
+                                                      opacity_unit_distance=f"{scan_voxel_length(scan):.9g}"))
+        ones = ", ".join("xyz"[a] for a in range(3) if scan.shape_xyz[a] == 1)
+        comment = (comment + "\n     " if comment else "") + (
+            f"its one-voxel axes ({ones}) are written as two equal voxels over the same box (Mitsuba cannot "
+            "place a rotated grid from its lookups along an axis of one voxel), and opacity_unit_distance "
+            "is the scan's own voxel length")
+    return data, settings, comment
+
+
 def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: SceneSettings,
                 comment: str = "") -> str:
     """Write ``path`` (XML) and its data ``data/<stem>.vol`` beside it; returns the .vol's path.
@@ -198,19 +218,7 @@ def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: 
     for out in (path, vol):  # both checked before either is written
         refuse_folder(out)
     os.makedirs(os.path.join(folder, "data"), exist_ok=True)
-    data = scan.data
-    if one_voxel_axes_doubled(scan):
-        for axis in range(3):  # (Z, Y, X)
-            if data.shape[axis] == 1:
-                data = np.repeat(data, 2, axis=axis)
-        if not settings.shading.get("opacity_unit_distance"):
-            settings = replace(settings, shading=dict(settings.shading,
-                                                      opacity_unit_distance=f"{scan_voxel_length(scan):.9g}"))
-        ones = ", ".join("xyz"[a] for a in range(3) if scan.shape_xyz[a] == 1)
-        comment = (comment + "\n     " if comment else "") + (
-            f"its one-voxel axes ({ones}) are written as two equal voxels over the same box (Mitsuba cannot "
-            "place a rotated grid from its lookups along an axis of one voxel), and opacity_unit_distance "
-            "is the scan's own voxel length")
+    data, settings, comment = _as_written(scan, settings, comment)
     write_vol(vol, data.astype(np.float32))
     text = scene_xml(scan, f"data/{stem}.vol", tf, settings, comment)
     tmp = f"{path}.tmp{os.getpid()}"
@@ -230,6 +238,7 @@ def load_scene(scan: Scan, tf: transfer.TransferFunction, settings: SceneSetting
 
     from rcq.io.scene import _loading_threads, _unwrap
 
+    data, settings, _ = _as_written(scan, settings)
     text = scene_xml(scan, "data/scene.vol", tf, settings)
     config = mi.parser.ParserConfig(mi.variant())
     try:
@@ -239,7 +248,7 @@ def load_scene(scan: Scan, tf: transfer.TransferFunction, settings: SceneSetting
             del grid.props["filename"]
             # a float32 copy of the scan's own (the .vol's values), held by the tensor alone: Dr.Jit reads
             # NumPy memory in place (nothing else writes it), and so does rcq's grid (no second copy)
-            grid.props["data"] = mi.TensorXf(np.array(scan.data, dtype=np.float32, order="C")[..., None])
+            grid.props["data"] = mi.TensorXf(np.array(data, dtype=np.float32, order="C")[..., None])
             mi.parser.transform_all(config, state)
             return mi.parser.instantiate(config, state)
     except RuntimeError as exc:
