@@ -23,7 +23,7 @@ hypothesis that both have the same expectation. Three tests, each at level
   bias in part of the image: a tile of P pixels sees a bias :math:`\sqrt{P}` times better than one pixel
   does, with the sign kept);
 * **image mean**: the mean over the image of each batch, a t-test on those
-  (a global bias).
+  (a global bias), with the floor of one sample's step in that mean (:func:`image_mean_floor`).
 
 Channels are averaged first (a pixel's channels are strongly correlated,
 often exactly proportional, which would make the sum of squares count one
@@ -174,6 +174,32 @@ def region_test(diff: np.ndarray, se2: np.ndarray, dof: np.ndarray, use: np.ndar
     return float(-np.expm1(len(ps) * np.log1p(-p_min))) if p_min < 1 else 1.0
 
 
+def image_mean_floor(floor, use: np.ndarray) -> float:
+    r"""The image mean's floor: one sample's step in the mean over the image's :math:`N` pixels, the
+    root-mean-square of the per-pixel floors :math:`f_i` over the tested pixels (``use``) over :math:`N`,
+    :math:`f_{mean} = \sqrt{\overline{f_i^2}} / N`.
+
+    A pixel's floor :math:`f_i` is the step one sample makes in its mean (the rare outcome that its batches may
+    not have shown); the same sample moves the image's mean by :math:`f_i / N`, the image's batch means alike.
+    Without it the image mean had no floor at all: in a very thin medium (absorb.xml at scale 1e-5, --quick
+    --res 16: 0.09 collisions expected among volpath's 6 x 64 x 256 samples) volpath's batches showed none,
+    their image means no spread, and raycast's tiny deterministic difference (an image mean 7.3e-7 below the
+    sky's 0.8) failed the image mean at p 2.8e-9 with max|t| 0.004 (1e-7: p 6.6e-11), although no test
+    could see a difference below one sample's step. With it, one step is :math:`f_{mean} = 1.0\times10^{-5}`
+    there: p 0.96 (1e-7: 0.99), while raycast's image made 1 % or 0.2 % bright in the medium's pixels still
+    fails (p 7e-9, 9e-7). On a normal scene it changes nothing measurable: the image mean's variance is about
+    :math:`\sum_i se_i^2 / N^2 \ge \sum_i f_i^2 / N^2`, N times :math:`f_{mean}^2` (absorb.xml at its scale 6,
+    16x16, 10 groups: the median p of the image mean 0.758 before and after, a raycast without opacity correction
+    at f = 4 failing 10 of 10, a 1 % bias 10 of 10; at scale 1e-3, where volpath sees some 15 collisions in all,
+    the median p 0.41 -> 0.51 and that wrong raycast still fails 10 of 10). As the pixels' floor it makes the
+    test conservative (:math:`|t|` at most Welch's), never liberal."""
+    f = np.broadcast_to(np.asarray(floor, dtype=np.float64), use.shape)
+    n = use.size
+    if n == 0 or not use.any():
+        return 0.0
+    return float(math.sqrt(float(np.mean(f[use] ** 2))) / n)
+
+
 def agreement(
     a: np.ndarray, b: np.ndarray, alpha: float = 0.01, floor: float = 0.0, rho=None
 ) -> tuple[Agreement, np.ndarray]:
@@ -219,7 +245,7 @@ def agreement(
     p_region = region_test(diff, se2, dof, use, rho)
     ma = np.asarray(a, dtype=np.float64).reshape(a.shape[0], -1).mean(axis=1)
     mb = np.asarray(b, dtype=np.float64).reshape(b.shape[0], -1).mean(axis=1)
-    tm, dofm, _, se2m = welch_t(ma, mb)
+    tm, dofm, _, se2m = welch_t(ma, mb, image_mean_floor(floor, use))
     p_mean = 1.0 if se2m == 0 else float(2.0 * stats.t.sf(abs(float(tm)), max(float(dofm), 1.0)))
     passed = (not mismatch_exact) and min(p_pixel, p_sumsq, p_mean, p_region) > alpha
     return (
