@@ -37,3 +37,66 @@ def test_a_very_thin_medium_passes_the_image_mean_and_a_bias_still_fails(rng):
         rc, vp, floor = _thin_medium(rng, bias)
         verdict, _ = agreement(rc, vp, alpha=0.01, floor=floor)
         assert not verdict.passed and verdict.p_mean < 1e-4, (bias, verdict)
+
+
+def _included_camera(folder, rfilter=""):
+    """A user's scene split in two: ``main.xml`` (a sky, ``<include filename="parts/view.xml"/>``, a
+    ``<default name="spp">``) and ``parts/view.xml``, the camera (a fixed 40x30 film, Mitsuba's default
+    gaussian filter, a stratified sampler, ``$spp``), and ``parts/cube.xml`` (included by view.xml, found beside
+    it as Mitsuba finds it) the cube whose grid ``data/g.vol`` lies beside main.xml (Mitsuba 3.9.1 finds a
+    plugin's file from the scene's folder, not the included file's)."""
+    from rcq.io.volfile import write_vol
+
+    (folder / "parts").mkdir()
+    (folder / "data").mkdir()
+    write_vol(str(folder / "data" / "g.vol"), np.full((4, 4, 4), 2.0, np.float32))
+    (folder / "parts" / "view.xml").write_text(f"""<scene version="3.0.0">
+    <default name="spp" value="64"/>
+    <sensor type="perspective">
+        <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="stratified"><integer name="sample_count" value="$spp"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="40"/><integer name="height" value="30"/>{rfilter}</film>
+    </sensor>
+    <include filename="cube.xml"/>
+</scene>
+""", encoding="utf-8")
+    (folder / "parts" / "cube.xml").write_text("""<scene version="3.0.0">
+    <shape type="cube"><bsdf type="null"/>
+        <medium type="heterogeneous" name="interior"><float name="albedo" value="0"/>
+            <volume type="gridvolume" name="sigma_t"><string name="filename" value="data/g.vol"/>
+                <transform name="to_world"><scale value="2"/><translate value="-0.5, -0.5, -0.5"/></transform>
+            </volume>
+        </medium>
+    </shape>
+</scene>
+""", encoding="utf-8")
+    (folder / "main.xml").write_text("""<scene version="3.0.0">
+    <default name="spp" value="4"/>
+    <integrator type="raycast"/>
+    <emitter type="constant"/>
+    <include filename="parts/view.xml"/>
+</scene>
+""", encoding="utf-8")
+    return str(folder / "main.xml")
+
+
+def test_compare_resizes_a_film_in_an_included_file(tmp_path):
+    """``rcq compare main.xml --res 16`` where the camera is in ``<include filename="parts/view.xml"/>``
+    (compare loads it with ``load_scene_with(size=res, independent_sampler=True)`` and the agreement with
+    ``box_filter=True``). Before: "scene 'main.xml' has no <film> in a <sensor> to set the image size of" (its
+    --res always applies, default 48), and the agreement's box filter and independent sampler could not be
+    given to the included film. Now the include holding the sensor is read in its place, as Mitsuba reads it:
+    a 16x12 film (40x30 scaled), a box filter, an independent sampler with the scene's spp 4 (its own default
+    of 64 yields to the scene's, as in Mitsuba), and the cube its own include holds."""
+    from rcq.io.scene import load_scene_with
+
+    path = _included_camera(tmp_path)
+    scene = load_scene_with(path, {}, size=16, independent_sampler=True, box_filter=True)
+    sensor = scene.sensors()[0]
+    assert list(sensor.film().crop_size()) == [16, 12]
+    assert sensor.film().rfilter().class_name() == "BoxFilter"
+    assert sensor.sampler().class_name() == "IndependentSampler" and sensor.sampler().sample_count() == 4
+    assert any(sh.is_medium_transition() for sh in scene.shapes())
+    # -D reaches the included file's $spp, and the film without --res is the included one's own
+    scene = load_scene_with(path, {"spp": "16"})
+    assert scene.sensors()[0].sampler().sample_count() == 16 and list(scene.sensors()[0].film().crop_size()) == [40, 30]

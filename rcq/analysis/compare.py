@@ -466,7 +466,8 @@ def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independen
     view from z = 6 of a cube whose medium the sensor names), and neighbouring pixels' noise is correlated. The
     agreement renders a copy of the scene whose films have ``<rfilter type="box"/>`` (the same expectation, the
     pixel's own area, in both renderers), where a sample reaches its own pixel alone; the speed rows keep the
-    scene's filter. Where the film is not in the scene file (an included file) the scene's filter is kept."""
+    scene's filter. Where the film is not in the scene file nor in a file it includes of its version, the scene's
+    filter is kept."""
     rf = scene.sensors()[0].film().rfilter()
     if rf.class_name() == "BoxFilter":
         return scene, None

@@ -382,10 +382,69 @@ def _load(path: str, text: str | None, defines: dict):
             resolver.append(p)
 
 
+def _has_film(root) -> bool:
+    return any(next(sensor.iter("film"), None) is not None for sensor in root.iter("sensor"))
+
+
+def _sensor_inlined(path: str, root=None, defines: dict | None = None, _seen=None):
+    """The scene's XML tree (``root``, else parsed from ``path``) with the ``<include>`` that holds its
+    sensor's film (in the included file, or in one it includes) replaced by that file's contents, as Mitsuba
+    reads it: the included file's ``<default>``s after the scene's (a name the scene gives already keeps the
+    scene's value, as in Mitsuba), its own ``<include>``s made absolute (Mitsuba 3.9.1 finds them beside the
+    included file; a plugin's ``filename`` it finds from the scene's folder, as it stays here). Unchanged where
+    the scene file has a film itself, or no included file (of the scene's version) has one. (Before, ``rcq
+    compare`` on a scene whose camera is in ``<include filename="camera.xml"/>`` failed: "has no <film> in a
+    <sensor> to set the image size of", since its ``--res`` always applies; the agreement's box filter and
+    independent sampler were not given to it.)"""
+    import copy
+    import re
+
+    root = _root(path) if root is None else root
+    if _has_film(root):
+        return root
+    folder = os.path.dirname(os.path.abspath(path))
+    seen = {os.path.abspath(path)} if _seen is None else _seen
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in (defines or {}).items()})
+
+    def fill(name):
+        return re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
+
+    for i, el in enumerate(list(root)):
+        if el.tag != "include" or not el.get("filename"):
+            continue
+        name = fill(el.get("filename"))
+        full = name if os.path.isabs(name) else os.path.join(folder, name)
+        if not os.path.isfile(full) or os.path.abspath(full) in seen:
+            continue
+        seen.add(os.path.abspath(full))
+        try:
+            inner = _root(full)
+        except SceneError:
+            continue  # Mitsuba says what is wrong with it when it loads the scene
+        if inner.tag != "scene" or inner.get("version") != root.get("version"):
+            continue  # another version's names (Mitsuba upgrades them per file): left to Mitsuba
+        inner = _sensor_inlined(full, copy.deepcopy(inner), {**{d.get("name"): d.get("value")
+                                                               for d in inner.iter("default")}, **values}, seen)
+        if not _has_film(inner):
+            continue
+        here = os.path.dirname(os.path.abspath(full))
+        for child in inner.iter("include"):  # its own includes, which Mitsuba finds beside it
+            given = child.get("filename")
+            if given and not os.path.isabs(fill(given)) and here != folder:
+                child.set("filename", os.path.join(here, fill(given)))
+        kept = [c for c in inner if not (c.tag == "default" and c.get("name") in values)]
+        root.remove(el)
+        for j, child in enumerate(kept):
+            root.insert(i + j, child)
+        return root
+    return root
+
+
 def _film_side_values(path: str):
-    """The film's width and height as written in the XML (``None`` for one not written), or ``None`` where
-    the scene file has no film (one in an included file)."""
-    root = _root(path)
+    """The film's width and height as written in the XML (an included file's where it holds the sensor:
+    :func:`_sensor_inlined`; ``None`` for one not written), or ``None`` where neither has a film."""
+    root = _sensor_inlined(path)
     film = next((f for sensor in root.iter("sensor") for f in sensor.iter("film")), None)
     if film is None:
         return None
@@ -398,7 +457,7 @@ def _film_side_values(path: str):
 def _xml_text(path: str) -> str:
     import xml.etree.ElementTree as ET
 
-    return ET.tostring(_root(path), encoding="unicode")
+    return ET.tostring(_sensor_inlined(path), encoding="unicode")
 
 
 def _independent_samplers(text: str) -> str:
@@ -439,11 +498,13 @@ def _resized(path: str, size: int, defines: dict | None = None) -> str:
     import re
     import xml.etree.ElementTree as ET
 
-    root = _root(path)
+    root = _sensor_inlined(path, defines=defines)
     sensor = next((sensor for sensor in root.iter("sensor") if next(sensor.iter("film"), None) is not None), None)
     film = None if sensor is None else next(sensor.iter("film"))
     if film is None:
-        raise SceneError(f"scene {os.path.basename(path)!r} has no <film> in a <sensor> to set the image size of")
+        raise SceneError(f"scene {os.path.basename(path)!r} has no <film> in a <sensor> to set the image size of "
+                         "(nor has a file it includes); give its <sensor> a <film type=\"hdrfilm\"> (its integers "
+                         "\"width\" and \"height\")")
     if sensor.get("type") == "radiancemeter":  # one ray, a 1x1 film (Mitsuba refuses any other size): kept
         with open(path, encoding="utf-8") as fh:
             return fh.read()
