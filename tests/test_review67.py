@@ -100,3 +100,29 @@ def test_compare_resizes_a_film_in_an_included_file(tmp_path):
     # -D reaches the included file's $spp, and the film without --res is the included one's own
     scene = load_scene_with(path, {"spp": "16"})
     assert scene.sensors()[0].sampler().sample_count() == 16 and list(scene.sensors()[0].film().crop_size()) == [40, 30]
+
+
+def test_compare_says_once_that_raycast_draws_media_only(tmp_path, capsys):
+    """``rcq compare floor.xml --quick --res 8``: absorb.xml with a floor (a rectangle, no medium's boundary)
+    under the cube. Before: "raycast draws media only: 1 other shape 'floor' ..." 3 times on stderr (the
+    agreement's raycast, the rows' raycasts, rcq_exact's "rcq_exact draws media only"; the previous review saw
+    4 where the box-filter copy of a gaussian-filtered film adds one); now once, and the NOTE of the pixels left
+    out for it still."""
+    import shutil
+
+    from rcq import cli
+    from tests.conftest import scene_path
+
+    (tmp_path / "data").mkdir()
+    shutil.copy(scene_path("data/absorb.vol"), tmp_path / "data" / "absorb.vol")
+    text = open(scene_path("absorb.xml"), encoding="utf-8").read().replace("</scene>", """
+    <shape type="rectangle" id="floor">
+        <transform name="to_world"><rotate x="1" angle="-90"/><scale value="3"/><translate y="-1.2"/></transform>
+    </shape>
+</scene>""")
+    (tmp_path / "floor.xml").write_text(text, encoding="utf-8")
+    assert cli.main(["compare", str(tmp_path / "floor.xml"), "-o", str(tmp_path / "out"), "--quick",
+                     "--res", "8"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.count("draws media only") == 1, captured.err
+    assert "'floor', a shape that is no medium's boundary" in captured.out

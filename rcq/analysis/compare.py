@@ -608,7 +608,8 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     compare leaves an earlier one's files there whole."""
     from rcq.analysis import progress as bars
 
-    with io.staged(out_dir) as put, bars.closing():
+    # catch_warnings: the filter _compare adds (its one line about undrawn shapes) ends with the run
+    with io.staged(out_dir) as put, bars.closing(), warnings.catch_warnings():
         return _compare(scene_path, put, res=res, quick=quick, defines=defines, raycast_options=raycast_options,
                         progress=progress)
 
@@ -663,6 +664,9 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     own = own.options.given if own is not None else {}
     probe = mi.load_dict({"type": "raycast"})
     grids = probe.renderer.grids(scene)  # several volumes: the offsets' check takes them all
+    # its warning that raycast draws media only (shapes it does not draw) is said once: each raycast and
+    # rcq_exact of the rows below, and the box-filter copy of the scene, would say it again (4 times before)
+    warnings.filterwarnings("ignore", message=r"(raycast|rcq_exact) draws media only: ")
     f_ref = reference_rate(grids)  # 16, or 64 where a scattering volume is a few voxels across
     checked = {"samples_per_voxel": f_ref, "termination": 0.0, **own, **(raycast_options or {})}
     probe.renderer.options = probe.renderer.options.with_(**checked)
