@@ -126,3 +126,45 @@ def test_compare_says_once_that_raycast_draws_media_only(tmp_path, capsys):
     captured = capsys.readouterr()
     assert captured.err.count("draws media only") == 1, captured.err
     assert "'floor', a shape that is no medium's boundary" in captured.out
+
+
+def _slabs(n=20, exterior=False, floor=False):
+    """n thin slabs (cubes 0.01 thick, 0.05 apart along z) sharing one heterogeneous medium, seen by an
+    orthographic 8x8 camera on +z through all of them (2 n surface crossings a ray); ``exterior``: the medium
+    is the slabs' exterior too (volpath carries it past the last slab, where the rays meet nothing);
+    ``floor``: a rectangle behind them, no medium's boundary."""
+    import mitsuba as mi
+
+    d = {"type": "scene", "integrator": {"type": "volpath"},
+         "sensor": {"type": "orthographic",
+                    "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
+                    @ mi.ScalarTransform4f().scale([0.5, 0.5, 1]),
+                    "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}},
+         "m": {"type": "heterogeneous", "id": "m",
+               "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(np.ones((2, 2, 2, 1), np.float32)),
+                           "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}}
+    for i in range(n):
+        d[f"slab{i}"] = {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "m"},
+                         "to_world": mi.ScalarTransform4f().translate([0, 0, -0.5 + 0.05 * i]).scale([1, 1, 0.005])}
+        if exterior:
+            d[f"slab{i}"]["exterior"] = {"type": "ref", "id": "m"}
+    if floor:
+        d["floor"] = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, -2]).scale(3)}
+    return mi.load_dict(d)
+
+
+def test_compare_walks_rays_through_many_shapes_of_a_medium():
+    """compare's probes of a scene (``medium_pixels``, ``volpath_escapes``, ``undrawn_pixels``) walked each
+    camera ray through at most 16 surfaces: through 20 slabs sharing one medium (40 crossings) a floor behind
+    them was met by no probe ray (0 of 64 pixels left out: tested, where volpath draws the floor and raycast not),
+    nor the rays that leave the slabs' exterior medium into nothing (0 of 64 pixels, volpath's 0 there). Now
+    the walk goes on until every ray has left the shapes: 64 of 64 both (with 7 slabs, 14 crossings, it was
+    64 before too)."""
+    from rcq.analysis.compare import medium_pixels, undrawn_pixels, volpath_escapes
+
+    scene = _slabs(floor=True)
+    assert medium_pixels(scene).all()
+    pixels, names = undrawn_pixels(scene)
+    assert pixels.all() and names == ["floor"], (int(pixels.sum()), names)
+    pixels, media = volpath_escapes(_slabs(exterior=True))
+    assert pixels.all() and media == ["m"], (int(pixels.sum()), media)

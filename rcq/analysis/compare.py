@@ -65,6 +65,11 @@ from rcq.io.scene import load_scene_with, render
 from rcq.volume.grid import undrawn_shapes
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
+#: The most surfaces compare's probe rays walk through (each until it leaves the media's shapes, meets another
+#: surface or nothing): 16 before, so a ray through 20 slabs sharing a medium (40 crossings) never reached a
+#: floor behind them nor the nothing beyond an exterior medium (review67). A guard against a ray caught on one
+#: surface, not a limit a scene should meet.
+MAX_HITS = 4096
 SPP_SWEEP = (4, 16, 64, 256, 1024)
 
 
@@ -220,7 +225,7 @@ def metrics(img: np.ndarray, ref: np.ndarray) -> dict:
     return out
 
 
-def medium_pixels(scene, sub: int | None = None, max_hits: int = 16) -> np.ndarray:
+def medium_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> np.ndarray:
     """The film's pixels (H, W) that some of ``sub`` x ``sub`` rays per pixel (4, fewer for a film over
     512 x 512 pixels) carry into a medium: rays walk
     through the scene's medium-transition shapes and stop at any other surface. Elsewhere every method
@@ -241,11 +246,14 @@ def medium_pixels(scene, sub: int | None = None, max_hits: int = 16) -> np.ndarr
     current = mi.Int32(0 if sensor_medium is not None else -1)
     live, hit = mi.Bool(True), current >= 0
     for _ in range(max_hits):
+        if not dr.any(live):
+            break
         si = scene.ray_intersect(ray, live)
         live = live & si.is_valid() & si.shape.is_medium_transition()
         current = dr.select(live, next_medium(table, si, ray.d, current), current)
         hit |= live & (current >= 0)
         ray = si.spawn_ray(ray.d)
+        dr.eval(ray, live, current, hit)  # one kernel a crossing, the same each time (compiled once)
     # a sensor whose ray does not depend on the position (a radiancemeter: one fixed ray) gives width 1
     return np.broadcast_to(np.array(hit, bool), (H * sub * W * sub,)).reshape(H, sub, W, sub).any(axis=(1, 3))
 
@@ -280,7 +288,7 @@ def camera_outside_medium(scene, grids) -> str | None:
     return None
 
 
-def volpath_escapes(scene, sub: int | None = None, max_hits: int = 16):
+def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
     """``(pixels (H, W), media)``: the pixels some of whose camera rays reach no surface while in a medium
     (the sensor's ``medium`` with the camera outside that medium's shape, the rays that miss the shape; a
     shape whose ``exterior`` is the medium), walked by volpath's rule from the sensor's medium, and the ids
@@ -306,11 +314,14 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = 16):
     current = mi.Int32(start)
     live, escaped = mi.Bool(True), mi.Bool(False)
     for _ in range(max_hits):
+        if not dr.any(live):
+            break
         si = scene.ray_intersect(ray, live)
         escaped |= live & ~si.is_valid() & (current >= 0)
         live = live & si.is_valid() & si.shape.is_medium_transition()
         current = dr.select(live, next_medium(table, si, ray.d, current), current)
         ray = si.spawn_ray(ray.d)
+        dr.eval(ray, live, current, escaped)
     # volpath's 0: a heterogeneous medium that tracks spectral extinction, or a homogeneous (unbounded) one
     zero = [m.is_homogeneous() or m.has_spectral_extinction() for m in media]
     biased = mi.Bool(False)
@@ -324,7 +335,7 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = 16):
     return _filter_reach(hit, sub, float(sensor.film().rfilter().radius())), names
 
 
-def undrawn_pixels(scene, sub: int | None = None, max_hits: int = 16) -> tuple:
+def undrawn_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> tuple:
     """``(pixels (H, W), names)``: the pixels some of whose camera rays meet a shape that is no medium's
     boundary (a floor, a mesh, an area light's shape; :func:`rcq.volume.grid.undrawn_shapes`), walking through
     the media's shapes, with every pixel those samples reach through the film's filter, and the shapes' ids.
@@ -335,6 +346,8 @@ def undrawn_pixels(scene, sub: int | None = None, max_hits: int = 16) -> tuple:
     shapes = [sh for sh in scene.shapes() if not sh.is_medium_transition()]
     which = mi.Int32(-1)
     for _ in range(max_hits):
+        if not dr.any(live):
+            break
         si = scene.ray_intersect(ray, live)
         other = live & si.is_valid() & ~si.shape.is_medium_transition()
         met |= other
@@ -342,13 +355,14 @@ def undrawn_pixels(scene, sub: int | None = None, max_hits: int = 16) -> tuple:
             which = dr.select(other & (si.shape == mi.ShapePtr(sh)), i, which)
         live &= si.is_valid() & si.shape.is_medium_transition()
         ray = si.spawn_ray(ray.d)
+        dr.eval(ray, live, met, which)
     seen = sorted({int(i) for i in np.unique(np.array(which)) if i >= 0})
     names = [shapes[i].id() or f"({shapes[i].class_name()})" for i in seen]
     hit = np.broadcast_to(np.array(met, bool), (H * sub * W * sub,)).reshape(H * sub, W * sub)
     return _filter_reach(hit, sub, float(scene.sensors()[0].film().rfilter().radius()), cracks=False), names
 
 
-def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = 16) -> bool:
+def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
     """Whether a shape that is no medium's boundary can block the light volpath scatters in a medium: always
     with an environment emitter (the shape hides part of its sphere of directions from the medium), else
     where a shadow ray from one of ``n``^3 points of a scattering volume's box to a delta light (walked through
@@ -379,12 +393,15 @@ def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = 16) -> bool:
         ray.maxt = mi.Float(np.minimum(far, 3.4e38).astype(np.float32))
         live, blocked = mi.Bool(True), mi.Bool(False)
         for _ in range(max_hits):
+            if not dr.any(live):
+                break
             si = scene.ray_intersect(ray, live)
             blocked |= live & si.is_valid() & ~si.shape.is_medium_transition()
             live &= si.is_valid() & si.shape.is_medium_transition()
             t_left = ray.maxt - si.t
             ray = si.spawn_ray(ray.d)
             ray.maxt = dr.maximum(t_left, 0.0)
+            dr.eval(ray, live, blocked)
         if bool(dr.any(blocked)):
             return True
     return False
