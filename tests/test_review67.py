@@ -168,3 +168,42 @@ def test_compare_walks_rays_through_many_shapes_of_a_medium():
     assert pixels.all() and names == ["floor"], (int(pixels.sum()), names)
     pixels, media = volpath_escapes(_slabs(exterior=True))
     assert pixels.all() and media == ["m"], (int(pixels.sum()), media)
+
+
+def _spheres(n):
+    """n spheres (radius 0.1, 0.3 apart along z) sharing one heterogeneous medium, seen end on by an
+    orthographic 8x8 camera (Mitsuba keeps spheres apart; 20 cubes would be merged into one mesh)."""
+    import mitsuba as mi
+
+    d = {"type": "scene", "integrator": {"type": "volpath"},
+         "sensor": {"type": "orthographic",
+                    "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
+                    @ mi.ScalarTransform4f().scale([0.1, 0.1, 1]),
+                    "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}},
+         "m": {"type": "heterogeneous", "id": "m",
+               "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(np.ones((2, 2, 2, 1), np.float32)),
+                           "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}}
+    for i in range(n):
+        d[f"s{i}"] = {"type": "sphere", "radius": 0.1, "center": [0, 0, -0.6 + 0.3 * i], "bsdf": {"type": "null"},
+                      "interior": {"type": "ref", "id": "m"}}
+    return mi.load_dict(d)
+
+
+def test_volpaths_predicted_offsets_count_every_shape_of_the_medium():
+    """compare's line "volpath's ray offsets at null interfaces: predicted image-mean bias ..." (offset_check)
+    followed one shape of each medium, through at most 32 surfaces. Four spheres sharing a medium, one behind
+    the other: -4.92e-5 predicted, as for one sphere (-4.92e-5); now -1.63e-4 (3.3 times). 20 thin slabs (one
+    merged mesh, 40 crossings): 14.5 times one slab's before (the walk stopped after 16 slabs), 18.4 now."""
+    import mitsuba as mi
+
+    from rcq.analysis.offsets import offset_optical_depth, pixel_rays
+
+    def bias(scene):  # predicted_offset_bias's shift on an image of 1 (its 512 steps a segment: 8 here, a
+        o, d, _ = pixel_rays(scene)  # grid of ones is exact at any)
+        (grid,) = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+        return float(np.expm1(-offset_optical_depth(scene, grid, o, d, steps=8)).mean())
+
+    one, four = bias(_spheres(1)), bias(_spheres(4))
+    assert one < 0 and 2.5 < four / one < 4.5, (one, four)
+    one, twenty = bias(_slabs(1)), bias(_slabs(20))
+    assert 17 < twenty / one < 21, (one, twenty)

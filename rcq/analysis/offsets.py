@@ -89,7 +89,7 @@ def _tau_segment(grid: Grid, a: np.ndarray, b: np.ndarray, steps: int) -> np.nda
     return tau * length / steps
 
 
-def offset_optical_depth(scene, grid: Grid, o, d, max_hits: int = 32, steps: int = 512) -> np.ndarray:
+def offset_optical_depth(scene, grid: Grid, o, d, max_hits: int = 4096, steps: int = 512) -> np.ndarray:
     r"""volpath's optical depth minus the exact one, :math:`\Delta\tau`, for rays ``o + t d`` (N, 3).
 
     At each entry p into the medium's shape the ray continues from Mitsuba's
@@ -102,11 +102,14 @@ def offset_optical_depth(scene, grid: Grid, o, d, max_hits: int = 32, steps: int
     layer skipped at the entry, the exit moved by the shift (no net loss where
     the exit face is perpendicular to the entry face, a loss of
     :math:`\epsilon/|n\cdot d|` where it is parallel) and the lateral shift.
+    Every shape that holds the medium counts (``grid.shapes``; its first alone before, review67: four spheres
+    sharing a medium, one behind the other, were predicted one sphere's bias, -4.9e-5 as for one), through
+    every surface along the ray (``max_hits`` a guard; 32 before).
     """
     o = np.asarray(o, dtype=np.float64)
     d = np.asarray(d, dtype=np.float64)
     ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
-    shape_ptr = mi.ShapePtr(grid.shape)
+    ptrs = [mi.ShapePtr(sh) for sh in (getattr(grid, "shapes", None) or [grid.shape])]
     live = np.ones(o.shape[0], bool)
     dtau = np.zeros(o.shape[0])
     for _ in range(max_hits):
@@ -114,7 +117,10 @@ def offset_optical_depth(scene, grid: Grid, o, d, max_hits: int = 32, steps: int
         valid = np.array(si.is_valid(), bool) & live
         if not valid.any():
             break
-        ours = valid & np.array(si.shape == shape_ptr, bool)
+        mine = si.shape == ptrs[0]
+        for ptr in ptrs[1:]:
+            mine |= si.shape == ptr
+        ours = valid & np.array(mine, bool)
         n_p = np.array(si.n, dtype=np.float64).T
         entering = ours & (np.sum(n_p * d, axis=1) < 0.0)
         spawned = si.spawn_ray(ray.d)
@@ -122,7 +128,7 @@ def offset_optical_depth(scene, grid: Grid, o, d, max_hits: int = 32, steps: int
             p = np.array(si.p, dtype=np.float64).T
             o2 = np.array(spawned.o, dtype=np.float64).T
             si2 = scene.ray_intersect(spawned, mi.Bool(entering))
-            ok = entering & np.array(si2.is_valid() & (si2.shape == shape_ptr), bool)
+            ok = entering & np.array(si2.is_valid() & (si2.shape == si.shape), bool)  # its exit from that shape
             q2 = np.array(si2.p, dtype=np.float64).T
             n_q = np.array(si2.n, dtype=np.float64).T
             delta = o2 - p
@@ -135,6 +141,7 @@ def offset_optical_depth(scene, grid: Grid, o, d, max_hits: int = 32, steps: int
                               - _tau_segment(grid, p[idx], q[idx], steps))
         live = valid
         ray = dr.select(mi.Bool(live), spawned, ray)
+        dr.eval(ray)  # one kernel a crossing, the same each time (else each re-traces all before it)
     return dtau
 
 
