@@ -140,7 +140,7 @@ def _slabs(n=20, exterior=False, floor=False):
                     "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
                     @ mi.ScalarTransform4f().scale([0.5, 0.5, 1]),
                     "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}},
-         "m": {"type": "heterogeneous", "id": "m",
+         "m": {"type": "heterogeneous", "id": "m", "albedo": 0.0,
                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(np.ones((2, 2, 2, 1), np.float32)),
                            "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}}
     for i in range(n):
@@ -180,7 +180,7 @@ def _spheres(n):
                     "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
                     @ mi.ScalarTransform4f().scale([0.1, 0.1, 1]),
                     "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}},
-         "m": {"type": "heterogeneous", "id": "m",
+         "m": {"type": "heterogeneous", "id": "m", "albedo": 0.0,
                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(np.ones((2, 2, 2, 1), np.float32)),
                            "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}}
     for i in range(n):
