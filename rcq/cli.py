@@ -540,7 +540,8 @@ def cmd_sweep(args) -> int:
     params = [parse_param(p) for p in args.param or []]
     result = run_sweep(_scene_file(args.scene), params, args.output, defines=_defines(args.define), spp=args.spp,
                        reference=_defines(args.reference, "--reference") or None, progress=_say(args),
-                       fresh=args.fresh, workers=args.workers, scheduler=args.scheduler)
+                       fresh=args.fresh, workers=args.workers, scheduler=args.scheduler,
+                       integrator=args.integrator)
     print(f"{len(result.records)} renders -> {args.output}/results.json, results.csv, contact_sheet.png")
     return 0
 
@@ -808,6 +809,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     w.add_argument("--reference", action="append", metavar="NAME=VALUE",
                    help="settings of a reference render (e.g. samples_per_voxel=64): every render's error against it")
+    w.add_argument("--integrator", choices=("raycast",), default=None,
+                   help="sweep with raycast in place of the scene's own integrator (e.g. volpath's: its settings "
+                        "such as max_depth are not used; said in a line), its options from --param")
     w.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="fixed scene defaults")
     w.add_argument("--spp", type=_positive, default=None, help="samples per pixel (default: the scene's)")
     w.add_argument("--fresh", action="store_true",

@@ -89,10 +89,14 @@ class SweepResult:
     scene: str = ""
 
     reference: dict | None = None  # the reference's settings (--reference), where every record's error is against it
+    integrator: str | None = None  # "raycast": --integrator raycast (in place of the scene's own); None: the scene's
 
     def to_json(self) -> dict:
-        return {"scene": self.scene, "params": [[n, v] for n, v in self.params], "reference": self.reference,
-                "records": self.records}
+        out = {"scene": self.scene, "params": [[n, v] for n, v in self.params], "reference": self.reference,
+               "records": self.records}
+        if self.integrator:
+            out["integrator"] = self.integrator
+        return out
 
 
 #: the longest file name stem of a combination, in bytes: ``diff_<stem>.png`` stays within the 255 bytes a
@@ -130,8 +134,30 @@ def _split(config: dict, defines: dict) -> tuple[dict, dict]:
 def _not_raycast(opts, scene) -> OptionError:
     """A raycast option swept on a scene that another integrator renders: what it is, and what to write."""
     return OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator is not raycast "
-                       f"({scene.integrator().class_name()}): write <integrator type=\"raycast\"/> in the scene "
-                       "(or sweep that integrator's own parameters through <default>s)")
+                       f"({scene.integrator().class_name()}): add --integrator raycast to sweep it with raycast in "
+                       "place of its own (or sweep that integrator's own parameters through <default>s)")
+
+
+#: what ``integrator`` may be (``rcq sweep --integrator``): None, the scene's own; "raycast", raycast in place of
+#: another integrator (review68: a volpath scene, scatter.xml, could be swept with raycast only by editing its XML)
+INTEGRATORS = (None, "raycast")
+
+
+def _integrator_name(integrator) -> str:
+    from rcq.cli import _integrator_name as name  # volpath, path, ... as the XML says it
+
+    return name(integrator)
+
+
+def _integrator(scene, integrator: str | None):
+    """The integrator a sweep renders ``scene`` with: the scene's own, or (``integrator="raycast"``, the scene's
+    own being another) a raycast of its defaults, as ``rcq render --integrator raycast`` renders it."""
+    own = scene.integrator()
+    if integrator == "raycast" and getattr(own, "renderer", None) is None:
+        import mitsuba as mi
+
+        return mi.load_dict({"type": "raycast"})
+    return own
 
 
 def _found_here_only(scene_path: str, params, defines: dict) -> None:
@@ -149,44 +175,48 @@ def _found_here_only(scene_path: str, params, defines: dict) -> None:
                               f"own and would not find it: give its absolute path ({os.path.abspath(here[0])})")
 
 
-def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = None):
-    """The scene loaded with ``scene_defs`` (kept loaded in this process, :func:`rcq.analysis.distribute.cached`),
-    its raycast options those it was loaded with and ``opts``: a render depends on its own settings only,
+def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = None, integrator: str | None = None):
+    """``(scene, integrator)``: the scene loaded with ``scene_defs`` (kept loaded in this process,
+    :func:`rcq.analysis.distribute.cached`) and the integrator it is rendered with (:func:`_integrator`), its
+    raycast options those it was loaded with and ``opts``: a render depends on its own settings only,
     not on which renders this process did before (on a worker, any)."""
     from rcq.analysis import distribute
 
     def load():
         distribute.check_file(scene_path, sha256)
         scene = load_scene_with(scene_path, scene_defs)
-        renderer = getattr(scene.integrator(), "renderer", None)
-        return scene, renderer, None if renderer is None else renderer.options
+        integ = _integrator(scene, integrator)
+        renderer = getattr(integ, "renderer", None)
+        return scene, integ, renderer, None if renderer is None else renderer.options
 
-    scene, renderer, loaded = distribute.cached(_cache_key(scene_path, scene_defs), load)
+    scene, integ, renderer, loaded = distribute.cached(_cache_key(scene_path, scene_defs, integrator), load)
     if opts and renderer is None:
         raise _not_raycast(opts, scene)
     if renderer is not None:
         renderer.options = loaded.with_(**opts) if opts else loaded
-    return scene
+    return scene, integ
 
 
-def _cache_key(scene_path: str, scene_defs: dict) -> tuple:
+def _cache_key(scene_path: str, scene_defs: dict, integrator: str | None = None) -> tuple:
     """What a loaded scene is kept by in this process (:func:`rcq.analysis.distribute.cached`): the scene file
     and every file it loads, unchanged (a long-lived worker sees edits), and its defines."""
     from rcq.analysis import distribute
     from rcq.io.scene import scene_files
 
     files = distribute.stamp([scene_path, *scene_files(scene_path, scene_defs)])
-    return ("sweep", files, tuple(sorted(scene_defs.items())))
+    return ("sweep", files, tuple(sorted(scene_defs.items())), integrator)
 
 
 def render_combination(spec: dict) -> dict:
     """One task of a sweep (in this process or on a Dask worker): the key of what ``spec`` renders and,
     unless it equals ``spec["old_key"]`` (the stored record's), the image and its two times."""
-    scene = _scene(spec["scene"], spec["scene_defs"], spec["opts"], spec.get("sha256"))
-    key = render_key(spec["scene"], scene, spec["scene_defs"], spp=spec["spp"], seed=spec["seed"])
+    scene, integ = _scene(spec["scene"], spec["scene_defs"], spec["opts"], spec.get("sha256"), spec.get("integrator"))
+    # the integrator rendered with is in the key (its options, raycast's or volpath's): a sweep with
+    # --integrator raycast and one without, into one folder, keep each other's images apart
+    key = render_key(spec["scene"], scene, spec["scene_defs"], spp=spec["spp"], seed=spec["seed"], integrator=integ)
     if spec.get("old_key") == key:
         return {"key": key}
-    img, first, warm = _render_twice(scene, spec["spp"], spec["seed"])
+    img, first, warm = _render_twice(scene, spec["spp"], spec["seed"], integ)
     bitmap = scene.sensors()[0].film().bitmap()
     names = [bitmap.struct_()[i].name for i in range(bitmap.channel_count())]
     return {"key": key, "img": img, "first": first, "warm": warm, "opacity_alpha": _opacity_alpha(scene, img),
@@ -244,13 +274,17 @@ def _check_names(scene_path: str, names) -> None:
                           f"options: {', '.join(sorted(OPTION_NAMES))})")
 
 
-def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None, keep: bool = False) -> dict:
+def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None, keep: bool = False,
+             integrator: str | None = None) -> dict:
     """Load and check every combination (and the reference) without rendering: a bad name or value,
     a zero sample count or film size fails here, before any file is written. Returns the pixels the medium
     covers (:func:`rcq.analysis.compare.medium_pixels`) by the scene's defines (sorted items). ``keep``
     (a sweep rendered in this process): the scenes the renders need first (the reference's, then the
     combinations' in order, :data:`~rcq.analysis.distribute.SCENES_KEPT` of them) stay loaded for them
-    (review26: every scene was loaded twice, to check and to render)."""
+    (review26: every scene was loaded twice, to check and to render). ``integrator``: :data:`INTEGRATORS`."""
+    if integrator not in INTEGRATORS:
+        raise OptionError(f"sweep: integrator must be 'raycast' (raycast in place of the scene's own) or None "
+                          f"(the scene's own), not {integrator!r}")
     _check_names(scene_path, [n for n, _ in params] + list(reference or {}))
     names = [n for n, _ in params]
     twice = sorted({n for n in names if names.count(n) > 1})
@@ -310,7 +344,12 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
         if renderer is False:
             scene = load_scene_with(scene_path, scene_defs)
             check_scene(scene, spp)
-            renderer = getattr(scene.integrator(), "renderer", None)
+            integ = _integrator(scene, integrator)
+            if integ is not scene.integrator() and not seen and progress is not None:  # as rcq render says it
+                progress(f"--integrator raycast: rendering with raycast (its defaults and the swept options) in "
+                         f"place of the scene's integrator, {_integrator_name(scene.integrator())}, whose "
+                         "settings are not used")
+            renderer = getattr(integ, "renderer", None)
             if opts and renderer is None:
                 raise _not_raycast(opts, scene)
             size = tuple(int(v) for v in scene.sensors()[0].film().crop_size()) if scene.sensors() else None
@@ -320,9 +359,9 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
                 masks[_defs_key(scene_defs)] = medium_pixels(scene)
             seen.append((scene_defs, renderer, size))
             if scene_defs in first:  # as _scene loads it: the renderer's options those of the XML
-                loaded = (scene, renderer, None if renderer is None else renderer.options)
-                distribute.cached(_cache_key(scene_path, scene_defs), lambda loaded=loaded: loaded)
-            del scene
+                loaded = (scene, integ, renderer, None if renderer is None else renderer.options)
+                distribute.cached(_cache_key(scene_path, scene_defs, integrator), lambda loaded=loaded: loaded)
+            del scene, integ
         sizes.append(size)
         if opts:
             if renderer is None:
@@ -344,15 +383,15 @@ WARM_SECONDS = 0.2
 WARM_MAX = 5
 
 
-def _render_twice(scene, spp, seed: int):
+def _render_twice(scene, spp, seed: int, integrator=None):
     """``(image, first, warm)``: the first render's time (with compilation) and the median warm one."""
     t0 = time.perf_counter()
-    img = render(scene, spp=spp, seed=seed)
+    img = render(scene, integrator=integrator, spp=spp, seed=seed)
     first = time.perf_counter() - t0
     times = []
     while not times or (len(times) < WARM_MAX and sum(times) < WARM_SECONDS):
         t0 = time.perf_counter()
-        img = render(scene, spp=spp, seed=seed)
+        img = render(scene, integrator=integrator, spp=spp, seed=seed)
         times.append(time.perf_counter() - t0)
     return img, first, float(np.median(times))
 
@@ -591,7 +630,8 @@ CHECK_SAID_S = 5.0
 @io.one_run_at_a_time("sweep")  # review31: a second sweep moved the first's images into earlier/
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
               spp=None, seed: int = 0, reference=None, progress=print, fresh: bool = False,
-              workers: int | None = None, scheduler: str | None = None, _lock=None) -> SweepResult:
+              workers: int | None = None, scheduler: str | None = None, integrator: str | None = None,
+              _lock=None) -> SweepResult:
     """Render every combination of ``params``; see the module docstring.
 
     ``reference`` (dict of option or default -> value, e.g.
@@ -600,6 +640,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     ``max_abs_vs_reference``. ``workers`` / ``scheduler``: the renders as Dask
     tasks (:mod:`rcq.analysis.distribute`); the images and records are the
     serial run's, only the times and the order of the progress lines differ.
+    ``integrator="raycast"``: a scene whose integrator is another (volpath) rendered with raycast in place of
+    it, as by ``rcq render --integrator raycast`` (its options the swept ones; the records' keys name it).
     """
     from rcq.analysis import distribute
     from rcq.analysis import progress as bars
@@ -617,7 +659,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     if _lock is not None and os.path.isdir(out_dir):  # a run writing there refuses this one now, not after the check
         _lock.take(out_dir)  # (review47: a second sweep into the folder was refused after its 8 s check, or minutes)
     try:  # in this process, the scenes checked are the ones rendered
-        masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial)
+        masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial,
+                         integrator=integrator)
         data = _data_digests(scene_path, params, defines, reference, progress)  # checked later (review31)
         stems = {config_name(dict(zip([n for n, _ in params], v, strict=True)))
                  for v in itertools.product(*(v for _, v in params))} | {"reference"}
@@ -634,13 +677,14 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     result = SweepResult(params)
     result.scene = os.path.realpath(scene_path)
     result.reference = dict(reference) if reference else None
+    result.integrator = integrator
 
     def spec(config: dict, old_key=None) -> dict:
         scene_defs, opts = _split(config, defines)
         # the scene by its absolute path: a worker's working folder is not the command's (review31)
         return {"scene": os.path.abspath(scene_path), "sha256": sha, "scene_defs": scene_defs,
                 "opts": distribute.portable(opts), "spp": spp,
-                "seed": seed, "old_key": old_key}
+                "seed": seed, "old_key": old_key, "integrator": integrator}
 
     configs = [dict(zip(names, values, strict=True)) for values in combos]
     _tidy(out_dir, configs, params, reference, progress)
