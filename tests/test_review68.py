@@ -45,3 +45,41 @@ def test_sweep_integrator_raycast_on_a_volpath_scene(tmp_path, capsys):
     assert said.count("stored image re-rendered (integrator options changed)") == 2, said
     again = json.loads((out / "results.json").read_text(encoding="utf-8"))
     assert "integrator" not in again and [r["key"]["integrator"] for r in again["records"]] == volpath_keys
+
+
+def test_workers_cluster_that_cannot_start_writes_nothing(tmp_path, capsys, monkeypatch):
+    """``rcq sweep iso --param f=1,2 -D res=16 -o DIR --workers 1``, ``rcq study -o DIR2 --quick --fresh
+    --workers 1`` (DIR2 holding a checkpoint) and ``rcq render blob.npy --orbit 4 -o DIR3/turn.gif --workers 1``
+    where Dask's local cluster cannot start (measured with ``DASK_TEMPORARY_DIRECTORY=/proc/nope``; here
+    LocalCluster raises what it raised then).
+
+    Before: each failed with "rcq: error: Cluster failed to start: [Errno 2] ..." after writing: the sweep's
+    DIR/sweep.json, the study's --fresh had removed every checkpoint in DIR2/.sections/, the orbit left an
+    empty DIR3/.turn.gif.frames/. Now the cluster is started before anything is written: exit 2, one line
+    naming --workers and that nothing was written, DIR absent, the checkpoint kept, DIR3 empty."""
+    import distributed
+
+    from rcq import cli
+
+    sweep_dir, study_dir, orbit_dir = tmp_path / "sw", tmp_path / "st", tmp_path / "orbit"
+    (study_dir / ".sections").mkdir(parents=True)
+    (study_dir / ".sections" / "fmax-quick.json").write_text("{}", encoding="utf-8")
+    orbit_dir.mkdir()
+    z, y, x = np.mgrid[0:12, 0:12, 0:12] / 11.0 - 0.5
+    np.save(tmp_path / "blob.npy", np.exp(-(x * x + y * y + z * z) / 0.05).astype(np.float32))
+    runs = [["sweep", "iso", "--param", "f=1,2", "-D", "res=16", "-o", str(sweep_dir), "--workers", "1"],
+            ["study", "-o", str(study_dir), "--quick", "--fresh", "--workers", "1"],
+            ["render", str(tmp_path / "blob.npy"), "--orbit", "4", "--res", "12", "-o", str(orbit_dir / "turn.gif"),
+             "--workers", "1"]]
+    def cannot_start(*args, **kwargs):  # what LocalCluster raised with DASK_TEMPORARY_DIRECTORY=/proc/nope
+        raise RuntimeError("Cluster failed to start: [Errno 2] No such file or directory: '/proc/nope'")
+
+    monkeypatch.setattr(distributed, "LocalCluster", cannot_start)
+    for argv in runs:
+        assert cli.main(argv + ["-q"]) == 2, argv
+        err = capsys.readouterr().err
+        assert "--workers 1: the local Dask cluster did not start (Cluster failed to start" in err, err
+        assert "nothing was written" in err, err
+    assert not sweep_dir.exists()
+    assert [p.name for p in (study_dir / ".sections").iterdir()] == ["fmax-quick.json"]
+    assert list(orbit_dir.iterdir()) == []

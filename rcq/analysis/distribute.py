@@ -291,6 +291,16 @@ def executor(workers: int | None = None, scheduler: str | None = None, *, thread
             cluster.close()
         raise RcqError(f"cannot start or reach the Dask scheduler{' at ' + scheduler if scheduler else ''}: "
                        f"{exc}") from None
+    except Exception as exc:  # noqa: BLE001 - Dask's "Cluster failed to start" (a RuntimeError) and the like
+        if cluster is not None:
+            with contextlib.suppress(Exception):
+                cluster.close()
+        if scheduler:
+            raise
+        why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise RcqError(f"--workers {workers}: the local Dask cluster did not start ({why}); nothing was written: "
+                       "run the command without --workers (one process), or fix what Dask names and run it again"
+                       ) from None
     stopping = False  # interrupted: the cluster's stop said, and not cut short by another Ctrl-C
     try:
         yield Dask(client, setup, address, workers)
@@ -313,6 +323,30 @@ def executor(workers: int | None = None, scheduler: str | None = None, *, thread
             if cluster is not None:
                 with contextlib.suppress(Exception):
                     cluster.close(timeout=20)
+
+
+class Started:
+    """:func:`executor` started now, before a command writes anything, and used later as ``with started as ex``
+    (review68: ``rcq sweep --workers N`` wrote ``sweep.json``, ``rcq study --fresh --workers N`` removed its
+    checkpoints, before a local cluster that could not start failed). ``close()`` (what failed between the
+    two, re-raised by the caller) stops it unused."""
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None):
+        self._cm = executor(workers, scheduler)
+        self._ex = self._cm.__enter__()
+        self._open = True
+
+    def __enter__(self):
+        return self._ex
+
+    def __exit__(self, *exc):
+        if not self._open:  # stopped already (the ``with`` ended, then the caller's close)
+            return False
+        self._open = False
+        return self._cm.__exit__(*exc)
+
+    def close(self, exc: BaseException | None = None) -> None:
+        self.__exit__(None, None, None) if exc is None else self.__exit__(type(exc), exc, exc.__traceback__)
 
 
 @contextlib.contextmanager

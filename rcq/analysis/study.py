@@ -547,13 +547,27 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     as Dask tasks (:mod:`rcq.analysis.distribute`), each written here as it
     finishes."""
     from rcq.analysis import distribute
-    from rcq.analysis.provenance import differences
 
     distribute.check_flags(workers, scheduler)
     distribute.reach(scheduler)  # before .sections/ is made (review61)
     ckpt_dir = os.path.join(out_dir, ".sections")
     _claim_folder(out_dir, ckpt_dir)
     study = Study(out_dir, quick, progress)
+    # a local cluster (--workers N) started before the folder is touched (review68: --fresh removed every
+    # checkpoint, then "Cluster failed to start"; without it, .sections/ was made)
+    started = None if workers is None and not scheduler else distribute.Started(workers, scheduler)
+    try:
+        return _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, scheduler, _lock, started)
+    except BaseException as exc:
+        if started is not None:
+            started.close(exc)
+        raise
+
+
+def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, scheduler, _lock, started) -> dict:
+    """:func:`run_study` once its executor (``started``: None in this process) is running."""
+    from rcq.analysis.provenance import differences
+
     os.makedirs(out_dir, exist_ok=True)
     _lock.take(out_dir)  # before anything in it is removed or written
     if fresh and os.path.isdir(ckpt_dir):
@@ -596,7 +610,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
         progress(f"[{k}/{len(SECTIONS)}] {section['title']} ({took:.0f} s){redo}")
 
     try:
-        _run_sections(study, pending, store, quick, workers, scheduler, out_dir)
+        _run_sections(study, pending, store, quick, workers, scheduler, out_dir, started)
     except BaseException as exc:  # Ctrl-C, a full disk: say what is stored (a rerun keeps it)
         if no_space(exc):
             raise RcqError(f"study: no space left on the device of {out_dir!r}: {len(done)} of {len(SECTIONS)} "
@@ -617,7 +631,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     return study.results
 
 
-def _run_sections(study, pending, store, quick, workers, scheduler, out_dir) -> None:
+def _run_sections(study, pending, store, quick, workers, scheduler, out_dir, started=None) -> None:
     """The sections ``pending()`` yields, run here or as Dask tasks, each stored as it finishes."""
     from rcq.analysis import distribute
     from rcq.analysis import progress as bars
@@ -632,7 +646,8 @@ def _run_sections(study, pending, store, quick, workers, scheduler, out_dir) -> 
                   time.perf_counter() - t0)
     else:
         todo = list(pending())
-        with distribute.executor(workers, scheduler) as ex, bars.bar(len(todo), "study", unit="section") as bar:
+        started = started if started is not None else distribute.Started(workers, scheduler)
+        with started as ex, bars.bar(len(todo), "study", unit="section") as bar:
             for i, out in ex.run(run_section, [{"name": t[1], "quick": quick} for t in todo]):
                 _write_files(out_dir, out["files"])
                 store(*todo[i], out["section"], out["claims"], out["seconds"])

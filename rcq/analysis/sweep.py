@@ -658,6 +658,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     serial = workers is None and not scheduler
     if _lock is not None and os.path.isdir(out_dir):  # a run writing there refuses this one now, not after the check
         _lock.take(out_dir)  # (review47: a second sweep into the folder was refused after its 8 s check, or minutes)
+    started = None
     try:  # in this process, the scenes checked are the ones rendered
         masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial,
                          integrator=integrator)
@@ -667,8 +668,16 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         if scheduler:  # (a local cluster's workers start in this working folder)
             _found_here_only(scene_path, params, defines)
         distribute.reach(scheduler)  # before the folder is claimed: nothing written where it cannot be reached
+        # a local cluster (--workers N) started before the folder is claimed: one that cannot start fails with
+        # nothing written (review68: sweep.json was written, then "Cluster failed to start")
+        started = distribute.Started(workers, scheduler)
         _claim_folder(out_dir, scene_path, fresh, _lock, progress, stems)
-    except BaseException:
+        configs = [dict(zip([n for n, _ in params], values, strict=True))
+                   for values in itertools.product(*(v for _, v in params))]
+        _tidy(out_dir, configs, params, reference, progress)
+    except BaseException as exc:
+        if started is not None:
+            started.close(exc)
         if serial:
             distribute.STATE["cache"].clear()
         raise
@@ -686,8 +695,6 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 "opts": distribute.portable(opts), "spp": spp,
                 "seed": seed, "old_key": old_key, "integrator": integrator}
 
-    configs = [dict(zip(names, values, strict=True)) for values in combos]
-    _tidy(out_dir, configs, params, reference, progress)
     paths = [(os.path.join(out_dir, config_name(c) + ".exr"), os.path.join(out_dir, config_name(c) + ".json"))
              for c in configs]
     olds = [_stored(exr, rec) for exr, rec in paths]
@@ -695,7 +702,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     records = [None] * len(combos)
     ref_img = None
     try:
-        with distribute.executor(workers, scheduler) as ex:
+        with started as ex:
             if reference:  # kept, as the images are, while its key matches (reference.json)
                 ref_exr, ref_rec = os.path.join(out_dir, "reference.exr"), os.path.join(out_dir, "reference.json")
                 old_ref = _stored(ref_exr, ref_rec)

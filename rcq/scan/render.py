@@ -270,8 +270,11 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             written[0] += 1
 
     where = None if serial else os.path.dirname(os.path.abspath(out))
-    with _movie_kept(out, n, store), contextlib.closing(store), _scene_folder(where) as tmp, \
-            movie_writer(out, fps) as add:
+    # a local cluster (--workers N) started before the frames' folder is made (review68: one that could not
+    # start left an empty .NAME.frames/ beside the movie); stopped last, where the render loop has not
+    started = None if serial else distribute.Started(workers, scheduler)
+    with started or contextlib.nullcontext(), _movie_kept(out, n, store), contextlib.closing(store), \
+            _scene_folder(where) as tmp, movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
         kept = store.open(_orbit_key(xml, raycast, s.spp, looks), n, progress)
         if progress:
@@ -289,7 +292,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             results = ((k, _turn(scene, params, looks[k], s.spp)) for k in todo)
             ex = contextlib.nullcontext()
         else:
-            ex = distribute.executor(workers, scheduler)
+            ex = started
         try:
             with ex as cluster:
                 if not serial:
