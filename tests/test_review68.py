@@ -83,3 +83,28 @@ def test_workers_cluster_that_cannot_start_writes_nothing(tmp_path, capsys, monk
     assert not sweep_dir.exists()
     assert [p.name for p in (study_dir / ".sections").iterdir()] == ["fmax-quick.json"]
     assert list(orbit_dir.iterdir()) == []
+
+
+def test_compare_json_records_the_scene_by_its_real_path(tmp_path, monkeypatch, capsys):
+    """In a folder holding absorb.xml (and its data/): ``rcq compare absorb.xml --quick --res 8 -o c``.
+
+    Before: compare.json's "scene" was "absorb.xml", the path as typed, which names no file from any other
+    folder, while a sweep's results.json records the real path (so did precision.json: "fog.xml"). Now both
+    hold the real, absolute path (here /tmp/r68/cmp/absorb.xml and /tmp/r68/cmp/fog.xml, measured), as a
+    sweep's does; nothing in rcq reads it back."""
+    import os
+    import shutil
+
+    import rcq.scenes
+    from rcq import cli
+
+    src = rcq.scenes.path("absorb")
+    shutil.copy(src, tmp_path / "absorb.xml")
+    shutil.copytree(os.path.join(os.path.dirname(src), "data"), tmp_path / "data",
+                    ignore=lambda d, names: [n for n in names if not n.startswith("absorb")])
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["compare", "absorb.xml", "--quick", "--res", "8", "-o", "c", "-q"]) == 0, capsys.readouterr()
+    recorded = json.loads((tmp_path / "c" / "compare.json").read_text(encoding="utf-8"))["scene"]
+    assert os.path.isabs(recorded) and recorded == os.path.realpath(tmp_path / "absorb.xml"), recorded
+    monkeypatch.chdir(tmp_path / "c")
+    assert os.path.isfile(recorded)

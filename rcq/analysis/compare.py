@@ -48,6 +48,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import time
 import warnings
 
@@ -729,7 +730,10 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     max_depth = 2 if scattering else -1
     hide = bool(probe.renderer.options.hide_emitters)  # volpath leaves the sky out too
     volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth, "hide_emitters": hide})
-    result: dict = {"scene": scene_path, "res": res, "albedo": albedo, "volpath_max_depth": max_depth,
+    # the scene's real path, as sweep's results.json has it (review68: the path as typed, relative, could not be
+    # followed from another folder)
+    result: dict = {"scene": os.path.realpath(scene_path), "res": res, "albedo": albedo,
+                    "volpath_max_depth": max_depth,
                     "sampler": scene.sensors()[0].sampler().class_name(), "scene_sampler": sampler,
                     "colour_space": colour_space(scene),
                     "key": render_key(scene_path, scene, defines, integrator=probe,

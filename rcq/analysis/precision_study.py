@@ -69,7 +69,7 @@ def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict
         from rcq.errors import OptionError
 
         raise OptionError(f"precision: --samples-per-voxel must lie in [0.5, 64] (got {f:g})")
-    results: dict = {"scene": scene_path, "f": f, "unit": "8-bit LSB (1/255)"}
+    results: dict = {"scene": os.path.realpath(scene_path), "f": f, "unit": "8-bit LSB (1/255)"}
     # the mean errors are over the whole frame, and again over the medium's pixels alone: elsewhere every
     # setting shows the same background (error 0), which dilutes the frame's mean by the medium's share
     from rcq.analysis.compare import medium_pixels
