@@ -108,3 +108,36 @@ def test_compare_json_records_the_scene_by_its_real_path(tmp_path, monkeypatch, 
     assert os.path.isabs(recorded) and recorded == os.path.realpath(tmp_path / "absorb.xml"), recorded
     monkeypatch.chdir(tmp_path / "c")
     assert os.path.isfile(recorded)
+
+
+def test_sweep_interrupted_after_rerendering_leaves_no_stale_contact_sheet(tmp_path, monkeypatch, capsys):
+    """``rcq sweep iso --param f=1,2 -D res=8 -o DIR``, then the same with ``-D res=12``, Ctrl-C while its
+    contact sheet is drawn (here: the sheet raises KeyboardInterrupt), then the same command again.
+
+    Before: the second run said "all 2 renders are stored ..., the differences, tables and contact sheet not
+    all written" and left the first run's contact_sheet.png (its 8x8 images, file unchanged) beside the new
+    12x12 renders (interrupted while rendering, the first run's results.json too). Now the earlier run's
+    tables, sheet and differences are removed when the first image is rendered over them: no sheet is left
+    to be taken for this run's; the rerun writes it, every render kept."""
+    import rcq.analysis.plots as plots
+    from rcq import cli
+
+    out = tmp_path / "sw"
+    base = ["sweep", "iso", "--param", "f=1,2", "-o", str(out), "-q"]
+    assert cli.main(base + ["-D", "res=8"]) == 0, capsys.readouterr()
+    assert (out / "contact_sheet.png").is_file()
+    drawn = plots.contact_sheet
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(plots, "contact_sheet", interrupted)
+    assert cli.main(base + ["-D", "res=12"]) == 130
+    assert "contact sheet not all written" in capsys.readouterr().err
+    assert not (out / "contact_sheet.png").exists()  # before: the res=8 run's
+    assert json.loads((out / "f-1.json").read_text(encoding="utf-8"))["key"]["film"] == [12, 12]
+    monkeypatch.setattr(plots, "contact_sheet", drawn)
+    assert cli.main(base[:-1] + ["-D", "res=12"]) == 0
+    said = capsys.readouterr().out
+    assert said.count("done before, kept") == 2, said
+    assert (out / "contact_sheet.png").is_file() and (out / "diff_f-2.png").is_file()

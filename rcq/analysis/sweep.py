@@ -396,6 +396,20 @@ def _render_twice(scene, spp, seed: int, integrator=None):
     return img, first, float(np.median(times))
 
 
+def _stale_tables(out_dir: str, stems, cleared: list) -> None:
+    """Remove an earlier run's tables, contact sheet and difference images (once, ``cleared``) before the first
+    image is rendered over the stored ones: they describe the images as they were. Before (review68), a
+    sweep rerun with another -D (res=16, then 24) and interrupted left the earlier run's results.json (while
+    rendering) or contact_sheet.png (while drawing it) beside the new images; they are written again once all
+    images are done."""
+    if cleared:
+        return
+    cleared.append(True)
+    for n in ("results.json", "results.csv", "contact_sheet.png", *(f"diff_{stem}.png" for stem in stems)):
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(os.path.join(out_dir, n))
+
+
 def _sweep_outputs(out_dir: str) -> list[str]:
     """The files of a sweep in ``out_dir`` (what ``--fresh`` removes): its tables, manifest, contact sheet and
     reference, and each image whose record (``NAME.json`` with a config and a key) is there with its PNG and
@@ -701,6 +715,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     specs = [spec(c, (old or {}).get("key")) for c, old in zip(configs, olds, strict=True)]
     records = [None] * len(combos)
     ref_img = None
+    cleared = []  # the earlier run's tables, sheet and differences removed (at the first image rendered)
     try:
         with started as ex:
             if reference:  # kept, as the images are, while its key matches (reference.json)
@@ -718,6 +733,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 if "img" not in out:
                     progress(f"reference {config_name(reference)}: done before, kept")
                 else:
+                    _stale_tables(out_dir, stems, cleared)
                     ref_img = _write(ref_exr, os.path.join(out_dir, "reference.png"), out["img"], out)
                     with io.atomic_path(ref_rec, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
                         json.dump({"config": dict(reference), "name": "reference", "first_s": out["first"],
@@ -746,6 +762,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     else:
                         rendered += 1
                         first, warm = out["first"], out["warm"]
+                        _stale_tables(out_dir, stems, cleared)
                         img = _write(exr, os.path.join(out_dir, name + ".png"), img, out)  # its colour
                         record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
                                   "key_digest": digest(key)}
