@@ -141,3 +141,50 @@ def test_sweep_interrupted_after_rerendering_leaves_no_stale_contact_sheet(tmp_p
     said = capsys.readouterr().out
     assert said.count("done before, kept") == 2, said
     assert (out / "contact_sheet.png").is_file() and (out / "diff_f-2.png").is_file()
+
+
+def test_study_redone_and_interrupted_leaves_no_earlier_page(tmp_path, monkeypatch, capsys):
+    """``rcq study -o DIR`` (here two small sections, "one" writing one.png, and "two"), then ``rcq study -o
+    DIR --fresh`` interrupted (Ctrl-C) during "two", after "one" has written its figure again.
+
+    Before: the earlier run's index.html and results.json stayed (the page showing "one" measured 1.0) beside
+    the new one.png of the run that measured 2.0: a page whose numbers are not its figures'. Now they are
+    removed before the first section is redone (the message says the page is written once all are done);
+    the rerun keeps "one" and writes the page with 2.0."""
+    from rcq.analysis import study as st
+    from rcq.errors import Interrupted
+    from rcq.io import images
+
+    value = [1.0]
+
+    def one(self):
+        images.write_png(str(tmp_path / "study" / "one.png"), np.full((2, 2, 3), value[0] / 4, np.float32))
+        self.section("one", "One", "t", [("one.png", "one")], {"x": value[0]})
+
+    def two(self):
+        if value[0] == 2.0 and not value[1:]:
+            value.append("interrupted once")
+            raise KeyboardInterrupt
+        self.section("two", "Two", "t", [], {"y": 1.0})
+
+    monkeypatch.setattr(st, "SECTIONS", ("one", "two"))
+    monkeypatch.setattr(st, "SECTION_SCENES", {"one": (), "two": ()})
+    monkeypatch.setattr(st.Study, "one", one, raising=False)
+    monkeypatch.setattr(st.Study, "two", two, raising=False)
+    out = tmp_path / "study"
+    st.run_study(str(out), quick=True, progress=lambda line: None)
+    assert json.loads((out / "results.json").read_text())["sections"]["one"]["numbers"] == {"x": 1.0}
+    value[0] = 2.0
+    try:
+        st.run_study(str(out), quick=True, fresh=True, progress=lambda line: None)
+    except Interrupted as exc:
+        assert "the page is written once all are done" in str(exc)
+    else:
+        raise AssertionError("not interrupted")
+    assert not (out / "index.html").exists() and not (out / "results.json").exists()  # before: the 1.0 page
+    lines = []
+    st.run_study(str(out), quick=True, progress=lines.append)
+    assert sum("done before, kept" in line for line in lines) == 1, lines
+    assert json.loads((out / "results.json").read_text())["sections"]["one"]["numbers"] == {"x": 2.0}
+    assert (out / "index.html").is_file()
+

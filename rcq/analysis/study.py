@@ -18,6 +18,7 @@ measure / agree?".
 
 from __future__ import annotations
 
+import contextlib
 import html
 import json
 import math
@@ -597,6 +598,11 @@ def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, schedu
                 continue
             redo = "" if saved is None else " (redone: its figures were replaced, by a run in the other mode?)" \
                 if replaced else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
+            # an earlier run's page and results.json go before a section writes its figures over theirs
+            # (review68: a redone study interrupted left the earlier page, its numbers beside new figures)
+            for stale in ("index.html", "results.json"):
+                with contextlib.suppress(FileNotFoundError):
+                    os.remove(os.path.join(out_dir, stale))
             yield k, name, ckpt, key, redo
 
     def store(k, name, ckpt, key, redo, section, claims, took):
