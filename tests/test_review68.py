@@ -188,3 +188,31 @@ def test_study_redone_and_interrupted_leaves_no_earlier_page(tmp_path, monkeypat
     assert json.loads((out / "results.json").read_text())["sections"]["one"]["numbers"] == {"x": 2.0}
     assert (out / "index.html").is_file()
 
+
+def test_sweep_of_a_bundled_scene_resumed_after_its_folder_key_changed(tmp_path, capsys):
+    """``rcq sweep iso --param f=1,2 -D res=8 -o DIR``; then rcq changes a bundled scene (any XML, or the
+    generator: the scenes' folder ~/.cache/rcq/scenes-<key> is another, iso.xml's content too, here written
+    into DIR/sweep.json as such an older run left it); then the same command again.
+
+    Before: refused, exit 2, "'DIR' holds a sweep of .../scenes-aaaaaaaaaaaa/iso.xml, not of
+    .../scenes-<key>/iso.xml; choose another folder or pass --fresh" for the scene the user named both times
+    (4 such folders were in this machine's cache). Now it is taken as its sweep, said in a line, and each
+    image is kept or rendered again by its key, as on any resume. A user's own iso.xml elsewhere is still
+    another scene's sweep: refused."""
+    from rcq import cli
+
+    out = tmp_path / "sw"
+    argv = ["sweep", "iso", "--param", "f=1,2", "-D", "res=8", "-o", str(out)]
+    assert cli.main(argv + ["-q"]) == 0, capsys.readouterr()
+    manifest = json.loads((out / "sweep.json").read_text(encoding="utf-8"))
+    older = manifest["scene"].replace(manifest["scene"].split("/")[-2], "scenes-aaaaaaaaaaaa")
+    (out / "sweep.json").write_text(json.dumps({"scene": older, "scene_sha256": "0" * 64}), encoding="utf-8")
+    capsys.readouterr()
+    assert cli.main(argv) == 0
+    said = capsys.readouterr().out
+    assert "holds a sweep of the bundled iso.xml of another rcq" in said and said.count("done before, kept") == 2
+    assert json.loads((out / "sweep.json").read_text(encoding="utf-8")) == manifest
+    mine = str(tmp_path / "mine" / "iso.xml")
+    (out / "sweep.json").write_text(json.dumps({"scene": mine, "scene_sha256": "0" * 64}), encoding="utf-8")
+    assert cli.main(argv + ["-q"]) == 2
+    assert f"holds a sweep of {mine}, not of" in capsys.readouterr().err

@@ -462,6 +462,22 @@ def _a_sweeps(out_dir: str, n: str, stems=()) -> bool:
     return isinstance(rec, dict) and "config" in rec
 
 
+def _bundled_alike(held: str, here: str) -> bool:
+    """Whether ``held`` (a sweep's recorded scene) and ``here`` are the same bundled scene in the folders of two
+    rcq versions (``.../rcq/scenes-<key>/NAME.xml``, :func:`rcq.scenes.default_dir`, whose key changes with any
+    bundled scene or the generator). Before (review68), ``rcq sweep demo -o out`` run again after such a change
+    was refused ("holds a sweep of .../scenes-OLD/demo.xml, not of .../scenes-NEW/demo.xml"), --fresh offered."""
+    import rcq.scenes
+
+    try:
+        current = os.path.realpath(rcq.scenes.default_dir())
+    except RcqError:
+        return False
+    return (os.path.dirname(here) == current and os.path.basename(held) == os.path.basename(here)
+            and re.fullmatch(r"scenes-[0-9a-f]{12}", os.path.basename(os.path.dirname(held))) is not None
+            and os.path.basename(here) in rcq.scenes.names())
+
+
 def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progress=None, stems=()) -> None:
     """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it.
     ``lock`` (:class:`rcq.io.images.FolderLock`): taken once the folder exists, before anything in it moves."""
@@ -487,6 +503,11 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
                         and claimed.get("scene_sha256") == sha:
                     if progress is not None:
                         progress(f"{out_dir} holds a sweep of {held}: the same content as {here}, taken as its sweep")
+                    held = here
+                elif held != here and isinstance(held, str) and _bundled_alike(held, here):
+                    if progress is not None:
+                        progress(f"{out_dir} holds a sweep of the bundled {os.path.basename(here)} of another rcq "
+                                 f"({held}): taken as its sweep (images whose keys differ are rendered again)")
                     held = here
         elif any(_a_sweeps(out_dir, n, stems) for n in os.listdir(out_dir)):
             held = "(an unrecorded scene)"
