@@ -150,14 +150,14 @@ def _integrator_name(integrator) -> str:
 
 
 def _integrator(scene, integrator: str | None):
-    """The integrator a sweep renders ``scene`` with: the scene's own, or (``integrator="raycast"``, the scene's
-    own being another) a raycast of its defaults, as ``rcq render --integrator raycast`` renders it."""
-    own = scene.integrator()
-    if integrator == "raycast" and getattr(own, "renderer", None) is None:
+    """The integrator a sweep renders ``scene`` with in place of its own: (``integrator="raycast"``, the
+    scene's own being another) a raycast of its defaults, as ``rcq render --integrator raycast`` renders it;
+    else None (the scene's own)."""
+    if integrator == "raycast" and getattr(scene.integrator(), "renderer", None) is None:
         import mitsuba as mi
 
         return mi.load_dict({"type": "raycast"})
-    return own
+    return None
 
 
 def _found_here_only(scene_path: str, params, defines: dict) -> None:
@@ -186,7 +186,7 @@ def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = N
         distribute.check_file(scene_path, sha256)
         scene = load_scene_with(scene_path, scene_defs)
         integ = _integrator(scene, integrator)
-        renderer = getattr(integ, "renderer", None)
+        renderer = getattr(integ or scene.integrator(), "renderer", None)
         return scene, integ, renderer, None if renderer is None else renderer.options
 
     scene, integ, renderer, loaded = distribute.cached(_cache_key(scene_path, scene_defs, integrator), load)
@@ -345,11 +345,11 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
             scene = load_scene_with(scene_path, scene_defs)
             check_scene(scene, spp)
             integ = _integrator(scene, integrator)
-            if integ is not scene.integrator() and not seen and progress is not None:  # as rcq render says it
+            if integ is not None and not seen and progress is not None:  # as rcq render says it
                 progress(f"--integrator raycast: rendering with raycast (its defaults and the swept options) in "
                          f"place of the scene's integrator, {_integrator_name(scene.integrator())}, whose "
                          "settings are not used")
-            renderer = getattr(integ, "renderer", None)
+            renderer = getattr(integ or scene.integrator(), "renderer", None)
             if opts and renderer is None:
                 raise _not_raycast(opts, scene)
             size = tuple(int(v) for v in scene.sensors()[0].film().crop_size()) if scene.sensors() else None
@@ -384,14 +384,16 @@ WARM_MAX = 5
 
 
 def _render_twice(scene, spp, seed: int, integrator=None):
-    """``(image, first, warm)``: the first render's time (with compilation) and the median warm one."""
+    """``(image, first, warm)``: the first render's time (with compilation) and the median warm one.
+    ``integrator``: one in place of the scene's own (None: its own)."""
+    kw = {} if integrator is None else {"integrator": integrator}
     t0 = time.perf_counter()
-    img = render(scene, integrator=integrator, spp=spp, seed=seed)
+    img = render(scene, spp=spp, seed=seed, **kw)
     first = time.perf_counter() - t0
     times = []
     while not times or (len(times) < WARM_MAX and sum(times) < WARM_SECONDS):
         t0 = time.perf_counter()
-        img = render(scene, integrator=integrator, spp=spp, seed=seed)
+        img = render(scene, spp=spp, seed=seed, **kw)
         times.append(time.perf_counter() - t0)
     return img, first, float(np.median(times))
 
