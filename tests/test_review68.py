@@ -216,3 +216,19 @@ def test_sweep_of_a_bundled_scene_resumed_after_its_folder_key_changed(tmp_path,
     (out / "sweep.json").write_text(json.dumps({"scene": mine, "scene_sha256": "0" * 64}), encoding="utf-8")
     assert cli.main(argv + ["-q"]) == 2
     assert f"holds a sweep of {mine}, not of" in capsys.readouterr().err
+
+
+def test_sweep_of_a_volpath_scene_with_D_integrator_raycast_names_the_sweep_flag(tmp_path, capsys):
+    """``rcq sweep scatter --param g=0.1,0.5 -D res=8 -D integrator=raycast -o DIR``.
+
+    Before: exit 2, "raycast: unknown option(s) 'max_depth' (...: remove it from the raycast integrator, or
+    keep the scene's and render with rcq render --integrator raycast)": a render command offered to a user
+    sweeping, who now has rcq sweep --integrator raycast. Now the hint names both; nothing written."""
+    from rcq import cli
+
+    out = tmp_path / "sw"
+    argv = ["sweep", "scatter", "--param", "g=0.1,0.5", "-D", "res=8", "-D", "integrator=raycast", "-o", str(out)]
+    assert cli.main(argv + ["-q"]) == 2
+    err = capsys.readouterr().err
+    assert "'max_depth'" in err and "rcq render (or rcq sweep) --integrator raycast" in err, err
+    assert not out.exists()
