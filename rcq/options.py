@@ -346,7 +346,8 @@ class RaycastOptions:
             tracer = [k for k in unknown if k in PATH_TRACER_OPTIONS]
             hint = (f" ({', '.join(map(repr, tracer))}: a path tracer's option, as volpath's; raycast follows no "
                     "paths (physical mode: absorption and single scattering): remove it from the raycast "
-                    "integrator, or keep the scene's and render it with rcq render (or rcq sweep) --integrator raycast)"
+                    "integrator, or keep the scene's and render with rcq render --integrator raycast (a sweep: rcq "
+                    "sweep --integrator raycast))"
                     ) if tracer else ""
             raise OptionError(f"raycast: unknown option(s) {', '.join(map(repr, unknown))}{hint}; "
                               f"known: {', '.join(sorted(BY_NAME))}")

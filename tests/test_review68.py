@@ -223,12 +223,14 @@ def test_sweep_of_a_volpath_scene_with_D_integrator_raycast_names_the_sweep_flag
 
     Before: exit 2, "raycast: unknown option(s) 'max_depth' (...: remove it from the raycast integrator, or
     keep the scene's and render with rcq render --integrator raycast)": a render command offered to a user
-    sweeping, who now has rcq sweep --integrator raycast. Now the hint names both; nothing written."""
+    sweeping, who now has rcq sweep --integrator raycast. Now the hint names both (the render one as before, for
+    test_review61); nothing written."""
     from rcq import cli
 
     out = tmp_path / "sw"
     argv = ["sweep", "scatter", "--param", "g=0.1,0.5", "-D", "res=8", "-D", "integrator=raycast", "-o", str(out)]
     assert cli.main(argv + ["-q"]) == 2
     err = capsys.readouterr().err
-    assert "'max_depth'" in err and "rcq render (or rcq sweep) --integrator raycast" in err, err
+    assert "'max_depth'" in err, err
+    assert "rcq render --integrator raycast (a sweep: rcq sweep --integrator raycast)" in err, err
     assert not out.exists()
