@@ -234,3 +234,23 @@ def test_sweep_of_a_volpath_scene_with_D_integrator_raycast_names_the_sweep_flag
     assert "'max_depth'" in err, err
     assert "rcq render --integrator raycast (a sweep: rcq sweep --integrator raycast)" in err, err
     assert not out.exists()
+
+
+def test_sweep_workers_refused_folder_starts_no_cluster(tmp_path, capsys, monkeypatch):
+    """``rcq sweep demo --param f=1,2 -D res=8 -o DIR --workers 1`` where DIR holds a sweep of iso.
+
+    The cluster is now started before the folder is claimed (so that one that cannot start writes nothing);
+    the folder's refusals are checked before it too: refused in one line, no cluster started (counted here
+    by a stand-in LocalCluster: 0 starts), DIR's sweep untouched."""
+    import distributed
+
+    from rcq import cli
+
+    out = tmp_path / "sw"
+    assert cli.main(["sweep", "iso", "--param", "f=1,2", "-D", "res=8", "-o", str(out), "-q"]) == 0
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    starts = []
+    monkeypatch.setattr(distributed, "LocalCluster", lambda *a, **k: starts.append(1) or 1 / 0)
+    assert cli.main(["sweep", "demo", "--param", "f=1,2", "-D", "res=8", "-o", str(out), "--workers", "1"]) == 2
+    assert "holds a sweep of" in capsys.readouterr().err
+    assert starts == [] and {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before

@@ -480,9 +480,11 @@ def _bundled_alike(held: str, here: str) -> bool:
             and os.path.basename(here) in rcq.scenes.names())
 
 
-def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progress=None, stems=()) -> None:
+def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progress=None, stems=(),
+                  write: bool = True) -> None:
     """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it.
-    ``lock`` (:class:`rcq.io.images.FolderLock`): taken once the folder exists, before anything in it moves."""
+    ``lock`` (:class:`rcq.io.images.FolderLock`): taken once the folder exists, before anything in it moves.
+    ``write=False``: the refusals only, nothing made, moved or said (before a local cluster is started)."""
     from rcq.analysis.provenance import file_digest
 
     here, sha = os.path.realpath(scene_path), file_digest(scene_path)
@@ -503,11 +505,11 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
                 # by their keys as ever (review31: refused, only --fresh offered, every render lost)
                 if held != here and isinstance(held, str) and os.path.basename(held) == os.path.basename(here) \
                         and claimed.get("scene_sha256") == sha:
-                    if progress is not None:
+                    if progress is not None and write:
                         progress(f"{out_dir} holds a sweep of {held}: the same content as {here}, taken as its sweep")
                     held = here
                 elif held != here and isinstance(held, str) and _bundled_alike(held, here):
-                    if progress is not None:
+                    if progress is not None and write:
                         progress(f"{out_dir} holds a sweep of the bundled {os.path.basename(here)} of another rcq "
                                  f"({held}): taken as its sweep (images whose keys differ are rendered again)")
                     held = here
@@ -525,6 +527,8 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
                               "writes its tables (results.json, results.csv), differences and contact sheet on every "
                               "run, even one whose images are all kept; copy the folder somewhere writable and run it "
                               "there, or read its results.json as it stands") from None
+    if not write:
+        return
     os.makedirs(out_dir, exist_ok=True)
     if lock is not None:
         lock.take(out_dir)
@@ -707,6 +711,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         distribute.reach(scheduler)  # before the folder is claimed: nothing written where it cannot be reached
         # a local cluster (--workers N) started before the folder is claimed: one that cannot start fails with
         # nothing written (review68: sweep.json was written, then "Cluster failed to start")
+        if not serial:  # its refusals before a cluster starts (not seconds of a start and stop, then refused)
+            _claim_folder(out_dir, scene_path, fresh, None, progress, stems, write=False)
         started = distribute.Started(workers, scheduler)
         _claim_folder(out_dir, scene_path, fresh, _lock, progress, stems)
         configs = [dict(zip([n for n, _ in params], values, strict=True))
