@@ -254,3 +254,32 @@ def test_sweep_workers_refused_folder_starts_no_cluster(tmp_path, capsys, monkey
     assert cli.main(["sweep", "demo", "--param", "f=1,2", "-D", "res=8", "-o", str(out), "--workers", "1"]) == 2
     assert "holds a sweep of" in capsys.readouterr().err
     assert starts == [] and {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
+
+
+def test_orbit_workers_into_a_movie_being_written_starts_no_cluster(tmp_path, capsys, monkeypatch):
+    """``rcq render blob.npy --orbit 4 -o DIR/turn.gif --workers 1`` while another orbit writes that movie
+    (its frames' folder DIR/.turn.gif.frames locked, here by the test).
+
+    With the cluster started before the frames' folder is made (test above), the refusal "another rcq
+    render --orbit is writing" would have come after a cluster's start and stop; it is checked before it:
+    refused, no cluster started (a stand-in LocalCluster: 0 starts)."""
+    import distributed
+
+    from rcq import cli
+    from rcq.io.images import FolderLock
+
+    frames = tmp_path / ".turn.gif.frames"
+    frames.mkdir()
+    z, y, x = np.mgrid[0:8, 0:8, 0:8] / 7.0 - 0.5
+    np.save(tmp_path / "blob.npy", np.exp(-(x * x + y * y + z * z) / 0.05).astype(np.float32))
+    starts = []
+    monkeypatch.setattr(distributed, "LocalCluster", lambda *a, **k: starts.append(1) or 1 / 0)
+    other = FolderLock("--orbit")
+    other.take(str(frames))
+    try:
+        argv = ["render", str(tmp_path / "blob.npy"), "--orbit", "4", "--res", "8", "-o", str(tmp_path / "turn.gif"),
+                "--workers", "1", "-q"]
+        assert cli.main(argv) == 2
+    finally:
+        other.release()
+    assert "another rcq render --orbit is writing" in capsys.readouterr().err and starts == []

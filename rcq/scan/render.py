@@ -272,7 +272,15 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     where = None if serial else os.path.dirname(os.path.abspath(out))
     # a local cluster (--workers N) started before the frames' folder is made (review68: one that could not
     # start left an empty .NAME.frames/ beside the movie); stopped last, where the render loop has not
-    started = None if serial else distribute.Started(workers, scheduler)
+    started = None
+    if not serial:
+        if os.path.isdir(store.folder):  # another orbit writing this movie: refused before a cluster starts
+            store.lock.take(store.folder)
+        try:
+            started = distribute.Started(workers, scheduler)
+        except BaseException:
+            store.lock.release()
+            raise
     with started or contextlib.nullcontext(), _movie_kept(out, n, store), contextlib.closing(store), \
             _scene_folder(where) as tmp, movie_writer(out, fps) as add:
         xml = write(prep, os.path.join(tmp, "scene.xml"))
