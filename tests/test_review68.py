@@ -283,3 +283,25 @@ def test_orbit_workers_into_a_movie_being_written_starts_no_cluster(tmp_path, ca
     finally:
         other.release()
     assert "another rcq render --orbit is writing" in capsys.readouterr().err and starts == []
+
+
+def test_study_workers_into_a_folder_being_written_starts_no_cluster(tmp_path, capsys, monkeypatch):
+    """``rcq study -o DIR --quick --workers 1`` while another study writes DIR (its lock held, here by the
+    test): refused ("another rcq study is writing") before a cluster is started (a stand-in LocalCluster:
+    0 starts), as before the cluster was started ahead of the folder (c153810 had it start first)."""
+    import distributed
+
+    from rcq import cli
+    from rcq.io.images import FolderLock
+
+    out = tmp_path / "st"
+    (out / ".sections").mkdir(parents=True)
+    starts = []
+    monkeypatch.setattr(distributed, "LocalCluster", lambda *a, **k: starts.append(1) or 1 / 0)
+    other = FolderLock("study")
+    other.take(str(out))
+    try:
+        assert cli.main(["study", "-o", str(out), "--quick", "--workers", "1", "-q"]) == 2
+    finally:
+        other.release()
+    assert "another rcq study is writing" in capsys.readouterr().err and starts == []

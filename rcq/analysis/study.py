@@ -556,6 +556,8 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     study = Study(out_dir, quick, progress)
     # a local cluster (--workers N) started before the folder is touched (review68: --fresh removed every
     # checkpoint, then "Cluster failed to start"; without it, .sections/ was made)
+    if os.path.isdir(out_dir):  # a run writing there refuses this one now, not after a cluster's start
+        _lock.take(out_dir)
     started = None if workers is None and not scheduler else distribute.Started(workers, scheduler)
     try:
         return _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, scheduler, _lock, started)
