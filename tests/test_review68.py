@@ -305,3 +305,35 @@ def test_study_workers_into_a_folder_being_written_starts_no_cluster(tmp_path, c
     finally:
         other.release()
     assert "another rcq study is writing" in capsys.readouterr().err and starts == []
+
+
+def test_sweep_difference_image_of_a_non_finite_pixel_is_full_scale(tmp_path, monkeypatch):
+    """``rcq sweep mine.xml --param samples_per_voxel=1,2 -o out`` where a pixel of every image is Inf (an
+    overflowing emission, as test_review31's): the difference there is NaN.
+
+    Before: diff_samples_per_voxel-2.png drew that pixel black (0, 0, 0: NaN cast to uint8), as if the two
+    images agreed there, and numpy said "RuntimeWarning: invalid value encountered in subtract" and "... in
+    cast" on stderr. Now it is drawn at full scale (255, 255, 255) and no warning is raised (the NaN is
+    written as null in results.json and named there, as before)."""
+    import warnings
+
+    import rcq.scenes
+    from rcq.analysis import sweep
+
+    real = sweep.render
+
+    def with_inf(*args, **kwargs):
+        img = np.array(real(*args, **kwargs))
+        img[0, 0, :3] = np.inf
+        return img
+
+    monkeypatch.setattr(sweep, "render", with_inf)
+    out = tmp_path / "out"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        sweep.run_sweep(rcq.scenes.path("iso.xml"), [("samples_per_voxel", ["1", "2"])], str(out),
+                        defines={"res": "16"}, spp=1, progress=lambda line: None)
+    import matplotlib.image as mpimg
+
+    diff = np.round(mpimg.imread(str(out / "diff_samples_per_voxel-2.png")) * 255)
+    assert tuple(diff[0, 0, :3]) == (255, 255, 255), diff[0, 0]

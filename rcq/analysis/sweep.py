@@ -970,13 +970,16 @@ def _difference(record: dict, img, prev_img, out_dir: str, map_it: bool = True, 
         record["diff"] = f"image sizes differ ({img.shape[1]}x{img.shape[0]} " \
                          f"against {prev_img.shape[1]}x{prev_img.shape[0]})"
         return None
-    d = np.abs(io.colour(img).astype(np.float64) - io.colour(prev_img))
+    with np.errstate(invalid="ignore"):  # Inf - Inf: NaN, written as null and named in results.json (review31)
+        d = np.abs(io.colour(img).astype(np.float64) - io.colour(prev_img))
     record["max_abs_diff"] = float(d.max())
     record["mean_abs_diff"] = float(d.mean())
     if mask is not None and mask.shape == d.shape[:2] and mask.any():
         record["mean_abs_diff_medium"] = float(d[mask].mean())
     record["pixels_over_1_255"] = int(np.sum(d.max(axis=-1) > 1 / 255))
-    scaled = np.clip(d * 32.0, 0, 1)  # 1/255 -> 1/8 of full scale
+    # 1/255 -> 1/8 of full scale; a non-finite difference (an Inf or NaN pixel) at full scale (review68: NaN was
+    # cast to uint8, 0 here, drawn as no difference, with numpy's "invalid value encountered in cast")
+    scaled = np.clip(np.nan_to_num(d * 32.0, nan=1.0, posinf=1.0, neginf=1.0), 0, 1)
     if scaled.shape[2] == 1:  # a luminance film's difference: grey
         scaled = np.repeat(scaled, 3, axis=2)
     io.write_png(os.path.join(out_dir, "diff_" + record["name"] + ".png"),
