@@ -18,6 +18,7 @@ measure / agree?".
 
 from __future__ import annotations
 
+import contextlib
 import html
 import json
 import math
@@ -547,13 +548,29 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     as Dask tasks (:mod:`rcq.analysis.distribute`), each written here as it
     finishes."""
     from rcq.analysis import distribute
-    from rcq.analysis.provenance import differences
 
     distribute.check_flags(workers, scheduler)
     distribute.reach(scheduler)  # before .sections/ is made (review61)
     ckpt_dir = os.path.join(out_dir, ".sections")
     _claim_folder(out_dir, ckpt_dir)
     study = Study(out_dir, quick, progress)
+    # a local cluster (--workers N) started before the folder is touched (review68: --fresh removed every
+    # checkpoint, then "Cluster failed to start"; without it, .sections/ was made)
+    if os.path.isdir(out_dir):  # a run writing there refuses this one now, not after a cluster's start
+        _lock.take(out_dir)
+    started = None if workers is None and not scheduler else distribute.Started(workers, scheduler)
+    try:
+        return _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, scheduler, _lock, started)
+    except BaseException as exc:
+        if started is not None:
+            started.close(exc)
+        raise
+
+
+def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, scheduler, _lock, started) -> dict:
+    """:func:`run_study` once its executor (``started``: None in this process) is running."""
+    from rcq.analysis.provenance import differences
+
     os.makedirs(out_dir, exist_ok=True)
     _lock.take(out_dir)  # before anything in it is removed or written
     if fresh and os.path.isdir(ckpt_dir):
@@ -583,6 +600,11 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
                 continue
             redo = "" if saved is None else " (redone: its figures were replaced, by a run in the other mode?)" \
                 if replaced else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
+            # an earlier run's page and results.json go before a section writes its figures over theirs
+            # (review68: a redone study interrupted left the earlier page, its numbers beside new figures)
+            for stale in ("index.html", "results.json"):
+                with contextlib.suppress(FileNotFoundError):
+                    os.remove(os.path.join(out_dir, stale))
             yield k, name, ckpt, key, redo
 
     def store(k, name, ckpt, key, redo, section, claims, took):
@@ -596,7 +618,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
         progress(f"[{k}/{len(SECTIONS)}] {section['title']} ({took:.0f} s){redo}")
 
     try:
-        _run_sections(study, pending, store, quick, workers, scheduler, out_dir)
+        _run_sections(study, pending, store, quick, workers, scheduler, out_dir, started)
     except BaseException as exc:  # Ctrl-C, a full disk: say what is stored (a rerun keeps it)
         if no_space(exc):
             raise RcqError(f"study: no space left on the device of {out_dir!r}: {len(done)} of {len(SECTIONS)} "
@@ -617,7 +639,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     return study.results
 
 
-def _run_sections(study, pending, store, quick, workers, scheduler, out_dir) -> None:
+def _run_sections(study, pending, store, quick, workers, scheduler, out_dir, started=None) -> None:
     """The sections ``pending()`` yields, run here or as Dask tasks, each stored as it finishes."""
     from rcq.analysis import distribute
     from rcq.analysis import progress as bars
@@ -632,7 +654,8 @@ def _run_sections(study, pending, store, quick, workers, scheduler, out_dir) -> 
                   time.perf_counter() - t0)
     else:
         todo = list(pending())
-        with distribute.executor(workers, scheduler) as ex, bars.bar(len(todo), "study", unit="section") as bar:
+        started = started if started is not None else distribute.Started(workers, scheduler)
+        with started as ex, bars.bar(len(todo), "study", unit="section") as bar:
             for i, out in ex.run(run_section, [{"name": t[1], "quick": quick} for t in todo]):
                 _write_files(out_dir, out["files"])
                 store(*todo[i], out["section"], out["claims"], out["seconds"])

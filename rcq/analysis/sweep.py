@@ -89,10 +89,14 @@ class SweepResult:
     scene: str = ""
 
     reference: dict | None = None  # the reference's settings (--reference), where every record's error is against it
+    integrator: str | None = None  # "raycast": --integrator raycast (in place of the scene's own); None: the scene's
 
     def to_json(self) -> dict:
-        return {"scene": self.scene, "params": [[n, v] for n, v in self.params], "reference": self.reference,
-                "records": self.records}
+        out = {"scene": self.scene, "params": [[n, v] for n, v in self.params], "reference": self.reference,
+               "records": self.records}
+        if self.integrator:
+            out["integrator"] = self.integrator
+        return out
 
 
 #: the longest file name stem of a combination, in bytes: ``diff_<stem>.png`` stays within the 255 bytes a
@@ -130,8 +134,30 @@ def _split(config: dict, defines: dict) -> tuple[dict, dict]:
 def _not_raycast(opts, scene) -> OptionError:
     """A raycast option swept on a scene that another integrator renders: what it is, and what to write."""
     return OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator is not raycast "
-                       f"({scene.integrator().class_name()}): write <integrator type=\"raycast\"/> in the scene "
-                       "(or sweep that integrator's own parameters through <default>s)")
+                       f"({scene.integrator().class_name()}): add --integrator raycast to sweep it with raycast in "
+                       "place of its own (or sweep that integrator's own parameters through <default>s)")
+
+
+#: what ``integrator`` may be (``rcq sweep --integrator``): None, the scene's own; "raycast", raycast in place of
+#: another integrator (review68: a volpath scene, scatter.xml, could be swept with raycast only by editing its XML)
+INTEGRATORS = (None, "raycast")
+
+
+def _integrator_name(integrator) -> str:
+    from rcq.cli import _integrator_name as name  # volpath, path, ... as the XML says it
+
+    return name(integrator)
+
+
+def _integrator(scene, integrator: str | None):
+    """The integrator a sweep renders ``scene`` with in place of its own: (``integrator="raycast"``, the
+    scene's own being another) a raycast of its defaults, as ``rcq render --integrator raycast`` renders it;
+    else None (the scene's own)."""
+    if integrator == "raycast" and getattr(scene.integrator(), "renderer", None) is None:
+        import mitsuba as mi
+
+        return mi.load_dict({"type": "raycast"})
+    return None
 
 
 def _found_here_only(scene_path: str, params, defines: dict) -> None:
@@ -149,44 +175,48 @@ def _found_here_only(scene_path: str, params, defines: dict) -> None:
                               f"own and would not find it: give its absolute path ({os.path.abspath(here[0])})")
 
 
-def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = None):
-    """The scene loaded with ``scene_defs`` (kept loaded in this process, :func:`rcq.analysis.distribute.cached`),
-    its raycast options those it was loaded with and ``opts``: a render depends on its own settings only,
+def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = None, integrator: str | None = None):
+    """``(scene, integrator)``: the scene loaded with ``scene_defs`` (kept loaded in this process,
+    :func:`rcq.analysis.distribute.cached`) and the integrator it is rendered with (:func:`_integrator`), its
+    raycast options those it was loaded with and ``opts``: a render depends on its own settings only,
     not on which renders this process did before (on a worker, any)."""
     from rcq.analysis import distribute
 
     def load():
         distribute.check_file(scene_path, sha256)
         scene = load_scene_with(scene_path, scene_defs)
-        renderer = getattr(scene.integrator(), "renderer", None)
-        return scene, renderer, None if renderer is None else renderer.options
+        integ = _integrator(scene, integrator)
+        renderer = getattr(integ or scene.integrator(), "renderer", None)
+        return scene, integ, renderer, None if renderer is None else renderer.options
 
-    scene, renderer, loaded = distribute.cached(_cache_key(scene_path, scene_defs), load)
+    scene, integ, renderer, loaded = distribute.cached(_cache_key(scene_path, scene_defs, integrator), load)
     if opts and renderer is None:
         raise _not_raycast(opts, scene)
     if renderer is not None:
         renderer.options = loaded.with_(**opts) if opts else loaded
-    return scene
+    return scene, integ
 
 
-def _cache_key(scene_path: str, scene_defs: dict) -> tuple:
+def _cache_key(scene_path: str, scene_defs: dict, integrator: str | None = None) -> tuple:
     """What a loaded scene is kept by in this process (:func:`rcq.analysis.distribute.cached`): the scene file
     and every file it loads, unchanged (a long-lived worker sees edits), and its defines."""
     from rcq.analysis import distribute
     from rcq.io.scene import scene_files
 
     files = distribute.stamp([scene_path, *scene_files(scene_path, scene_defs)])
-    return ("sweep", files, tuple(sorted(scene_defs.items())))
+    return ("sweep", files, tuple(sorted(scene_defs.items())), integrator)
 
 
 def render_combination(spec: dict) -> dict:
     """One task of a sweep (in this process or on a Dask worker): the key of what ``spec`` renders and,
     unless it equals ``spec["old_key"]`` (the stored record's), the image and its two times."""
-    scene = _scene(spec["scene"], spec["scene_defs"], spec["opts"], spec.get("sha256"))
-    key = render_key(spec["scene"], scene, spec["scene_defs"], spp=spec["spp"], seed=spec["seed"])
+    scene, integ = _scene(spec["scene"], spec["scene_defs"], spec["opts"], spec.get("sha256"), spec.get("integrator"))
+    # the integrator rendered with is in the key (its options, raycast's or volpath's): a sweep with
+    # --integrator raycast and one without, into one folder, keep each other's images apart
+    key = render_key(spec["scene"], scene, spec["scene_defs"], spp=spec["spp"], seed=spec["seed"], integrator=integ)
     if spec.get("old_key") == key:
         return {"key": key}
-    img, first, warm = _render_twice(scene, spec["spp"], spec["seed"])
+    img, first, warm = _render_twice(scene, spec["spp"], spec["seed"], integ)
     bitmap = scene.sensors()[0].film().bitmap()
     names = [bitmap.struct_()[i].name for i in range(bitmap.channel_count())]
     return {"key": key, "img": img, "first": first, "warm": warm, "opacity_alpha": _opacity_alpha(scene, img),
@@ -244,13 +274,17 @@ def _check_names(scene_path: str, names) -> None:
                           f"options: {', '.join(sorted(OPTION_NAMES))})")
 
 
-def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None, keep: bool = False) -> dict:
+def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None, keep: bool = False,
+             integrator: str | None = None) -> dict:
     """Load and check every combination (and the reference) without rendering: a bad name or value,
     a zero sample count or film size fails here, before any file is written. Returns the pixels the medium
     covers (:func:`rcq.analysis.compare.medium_pixels`) by the scene's defines (sorted items). ``keep``
     (a sweep rendered in this process): the scenes the renders need first (the reference's, then the
     combinations' in order, :data:`~rcq.analysis.distribute.SCENES_KEPT` of them) stay loaded for them
-    (review26: every scene was loaded twice, to check and to render)."""
+    (review26: every scene was loaded twice, to check and to render). ``integrator``: :data:`INTEGRATORS`."""
+    if integrator not in INTEGRATORS:
+        raise OptionError(f"sweep: integrator must be 'raycast' (raycast in place of the scene's own) or None "
+                          f"(the scene's own), not {integrator!r}")
     _check_names(scene_path, [n for n, _ in params] + list(reference or {}))
     names = [n for n, _ in params]
     twice = sorted({n for n in names if names.count(n) > 1})
@@ -310,7 +344,12 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
         if renderer is False:
             scene = load_scene_with(scene_path, scene_defs)
             check_scene(scene, spp)
-            renderer = getattr(scene.integrator(), "renderer", None)
+            integ = _integrator(scene, integrator)
+            if integ is not None and not seen and progress is not None:  # as rcq render says it
+                progress(f"--integrator raycast: rendering with raycast (its defaults and the swept options) in "
+                         f"place of the scene's integrator, {_integrator_name(scene.integrator())}, whose "
+                         "settings are not used")
+            renderer = getattr(integ or scene.integrator(), "renderer", None)
             if opts and renderer is None:
                 raise _not_raycast(opts, scene)
             size = tuple(int(v) for v in scene.sensors()[0].film().crop_size()) if scene.sensors() else None
@@ -320,9 +359,9 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
                 masks[_defs_key(scene_defs)] = medium_pixels(scene)
             seen.append((scene_defs, renderer, size))
             if scene_defs in first:  # as _scene loads it: the renderer's options those of the XML
-                loaded = (scene, renderer, None if renderer is None else renderer.options)
-                distribute.cached(_cache_key(scene_path, scene_defs), lambda loaded=loaded: loaded)
-            del scene
+                loaded = (scene, integ, renderer, None if renderer is None else renderer.options)
+                distribute.cached(_cache_key(scene_path, scene_defs, integrator), lambda loaded=loaded: loaded)
+            del scene, integ
         sizes.append(size)
         if opts:
             if renderer is None:
@@ -344,17 +383,33 @@ WARM_SECONDS = 0.2
 WARM_MAX = 5
 
 
-def _render_twice(scene, spp, seed: int):
-    """``(image, first, warm)``: the first render's time (with compilation) and the median warm one."""
+def _render_twice(scene, spp, seed: int, integrator=None):
+    """``(image, first, warm)``: the first render's time (with compilation) and the median warm one.
+    ``integrator``: one in place of the scene's own (None: its own)."""
+    kw = {} if integrator is None else {"integrator": integrator}
     t0 = time.perf_counter()
-    img = render(scene, spp=spp, seed=seed)
+    img = render(scene, spp=spp, seed=seed, **kw)
     first = time.perf_counter() - t0
     times = []
     while not times or (len(times) < WARM_MAX and sum(times) < WARM_SECONDS):
         t0 = time.perf_counter()
-        img = render(scene, spp=spp, seed=seed)
+        img = render(scene, spp=spp, seed=seed, **kw)
         times.append(time.perf_counter() - t0)
     return img, first, float(np.median(times))
+
+
+def _stale_tables(out_dir: str, stems, cleared: list) -> None:
+    """Remove an earlier run's tables, contact sheet and difference images (once, ``cleared``) before the first
+    image is rendered over the stored ones: they describe the images as they were. Before (review68), a
+    sweep rerun with another -D (res=16, then 24) and interrupted left the earlier run's results.json (while
+    rendering) or contact_sheet.png (while drawing it) beside the new images; they are written again once all
+    images are done."""
+    if cleared:
+        return
+    cleared.append(True)
+    for n in ("results.json", "results.csv", "contact_sheet.png", *(f"diff_{stem}.png" for stem in stems)):
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(os.path.join(out_dir, n))
 
 
 def _sweep_outputs(out_dir: str) -> list[str]:
@@ -409,9 +464,27 @@ def _a_sweeps(out_dir: str, n: str, stems=()) -> bool:
     return isinstance(rec, dict) and "config" in rec
 
 
-def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progress=None, stems=()) -> None:
+def _bundled_alike(held: str, here: str) -> bool:
+    """Whether ``held`` (a sweep's recorded scene) and ``here`` are the same bundled scene in the folders of two
+    rcq versions (``.../rcq/scenes-<key>/NAME.xml``, :func:`rcq.scenes.default_dir`, whose key changes with any
+    bundled scene or the generator). Before (review68), ``rcq sweep demo -o out`` run again after such a change
+    was refused ("holds a sweep of .../scenes-OLD/demo.xml, not of .../scenes-NEW/demo.xml"), --fresh offered."""
+    import rcq.scenes
+
+    try:
+        current = os.path.realpath(rcq.scenes.default_dir())
+    except RcqError:
+        return False
+    return (os.path.dirname(here) == current and os.path.basename(held) == os.path.basename(here)
+            and re.fullmatch(r"scenes-[0-9a-f]{12}", os.path.basename(os.path.dirname(held))) is not None
+            and os.path.basename(here) in rcq.scenes.names())
+
+
+def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progress=None, stems=(),
+                  write: bool = True) -> None:
     """Refuse a folder that holds another scene's sweep (or one rcq cannot attribute); ``fresh`` clears it.
-    ``lock`` (:class:`rcq.io.images.FolderLock`): taken once the folder exists, before anything in it moves."""
+    ``lock`` (:class:`rcq.io.images.FolderLock`): taken once the folder exists, before anything in it moves.
+    ``write=False``: the refusals only, nothing made, moved or said (before a local cluster is started)."""
     from rcq.analysis.provenance import file_digest
 
     here, sha = os.path.realpath(scene_path), file_digest(scene_path)
@@ -432,8 +505,13 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
                 # by their keys as ever (review31: refused, only --fresh offered, every render lost)
                 if held != here and isinstance(held, str) and os.path.basename(held) == os.path.basename(here) \
                         and claimed.get("scene_sha256") == sha:
-                    if progress is not None:
+                    if progress is not None and write:
                         progress(f"{out_dir} holds a sweep of {held}: the same content as {here}, taken as its sweep")
+                    held = here
+                elif held != here and isinstance(held, str) and _bundled_alike(held, here):
+                    if progress is not None and write:
+                        progress(f"{out_dir} holds a sweep of the bundled {os.path.basename(here)} of another rcq "
+                                 f"({held}): taken as its sweep (images whose keys differ are rendered again)")
                     held = here
         elif any(_a_sweeps(out_dir, n, stems) for n in os.listdir(out_dir)):
             held = "(an unrecorded scene)"
@@ -449,6 +527,8 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
                               "writes its tables (results.json, results.csv), differences and contact sheet on every "
                               "run, even one whose images are all kept; copy the folder somewhere writable and run it "
                               "there, or read its results.json as it stands") from None
+    if not write:
+        return
     os.makedirs(out_dir, exist_ok=True)
     if lock is not None:
         lock.take(out_dir)
@@ -591,7 +671,8 @@ CHECK_SAID_S = 5.0
 @io.one_run_at_a_time("sweep")  # review31: a second sweep moved the first's images into earlier/
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
               spp=None, seed: int = 0, reference=None, progress=print, fresh: bool = False,
-              workers: int | None = None, scheduler: str | None = None, _lock=None) -> SweepResult:
+              workers: int | None = None, scheduler: str | None = None, integrator: str | None = None,
+              _lock=None) -> SweepResult:
     """Render every combination of ``params``; see the module docstring.
 
     ``reference`` (dict of option or default -> value, e.g.
@@ -600,6 +681,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     ``max_abs_vs_reference``. ``workers`` / ``scheduler``: the renders as Dask
     tasks (:mod:`rcq.analysis.distribute`); the images and records are the
     serial run's, only the times and the order of the progress lines differ.
+    ``integrator="raycast"``: a scene whose integrator is another (volpath) rendered with raycast in place of
+    it, as by ``rcq render --integrator raycast`` (its options the swept ones; the records' keys name it).
     """
     from rcq.analysis import distribute
     from rcq.analysis import progress as bars
@@ -616,16 +699,28 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     serial = workers is None and not scheduler
     if _lock is not None and os.path.isdir(out_dir):  # a run writing there refuses this one now, not after the check
         _lock.take(out_dir)  # (review47: a second sweep into the folder was refused after its 8 s check, or minutes)
+    started = None
     try:  # in this process, the scenes checked are the ones rendered
-        masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial)
+        masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial,
+                         integrator=integrator)
         data = _data_digests(scene_path, params, defines, reference, progress)  # checked later (review31)
         stems = {config_name(dict(zip([n for n, _ in params], v, strict=True)))
                  for v in itertools.product(*(v for _, v in params))} | {"reference"}
         if scheduler:  # (a local cluster's workers start in this working folder)
             _found_here_only(scene_path, params, defines)
         distribute.reach(scheduler)  # before the folder is claimed: nothing written where it cannot be reached
+        # a local cluster (--workers N) started before the folder is claimed: one that cannot start fails with
+        # nothing written (review68: sweep.json was written, then "Cluster failed to start")
+        if not serial:  # its refusals before a cluster starts (not seconds of a start and stop, then refused)
+            _claim_folder(out_dir, scene_path, fresh, None, progress, stems, write=False)
+        started = distribute.Started(workers, scheduler)
         _claim_folder(out_dir, scene_path, fresh, _lock, progress, stems)
-    except BaseException:
+        configs = [dict(zip([n for n, _ in params], values, strict=True))
+                   for values in itertools.product(*(v for _, v in params))]
+        _tidy(out_dir, configs, params, reference, progress)
+    except BaseException as exc:
+        if started is not None:
+            started.close(exc)
         if serial:
             distribute.STATE["cache"].clear()
         raise
@@ -634,24 +729,24 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     result = SweepResult(params)
     result.scene = os.path.realpath(scene_path)
     result.reference = dict(reference) if reference else None
+    result.integrator = integrator
 
     def spec(config: dict, old_key=None) -> dict:
         scene_defs, opts = _split(config, defines)
         # the scene by its absolute path: a worker's working folder is not the command's (review31)
         return {"scene": os.path.abspath(scene_path), "sha256": sha, "scene_defs": scene_defs,
                 "opts": distribute.portable(opts), "spp": spp,
-                "seed": seed, "old_key": old_key}
+                "seed": seed, "old_key": old_key, "integrator": integrator}
 
-    configs = [dict(zip(names, values, strict=True)) for values in combos]
-    _tidy(out_dir, configs, params, reference, progress)
     paths = [(os.path.join(out_dir, config_name(c) + ".exr"), os.path.join(out_dir, config_name(c) + ".json"))
              for c in configs]
     olds = [_stored(exr, rec) for exr, rec in paths]
     specs = [spec(c, (old or {}).get("key")) for c, old in zip(configs, olds, strict=True)]
     records = [None] * len(combos)
     ref_img = None
+    cleared = []  # the earlier run's tables, sheet and differences removed (at the first image rendered)
     try:
-        with distribute.executor(workers, scheduler) as ex:
+        with started as ex:
             if reference:  # kept, as the images are, while its key matches (reference.json)
                 ref_exr, ref_rec = os.path.join(out_dir, "reference.exr"), os.path.join(out_dir, "reference.json")
                 old_ref = _stored(ref_exr, ref_rec)
@@ -667,6 +762,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                 if "img" not in out:
                     progress(f"reference {config_name(reference)}: done before, kept")
                 else:
+                    _stale_tables(out_dir, stems, cleared)
                     ref_img = _write(ref_exr, os.path.join(out_dir, "reference.png"), out["img"], out)
                     with io.atomic_path(ref_rec, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
                         json.dump({"config": dict(reference), "name": "reference", "first_s": out["first"],
@@ -695,6 +791,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     else:
                         rendered += 1
                         first, warm = out["first"], out["warm"]
+                        _stale_tables(out_dir, stems, cleared)
                         img = _write(exr, os.path.join(out_dir, name + ".png"), img, out)  # its colour
                         record = {"config": config, "name": name, "first_s": first, "seconds": warm, "key": key,
                                   "key_digest": digest(key)}
@@ -873,13 +970,16 @@ def _difference(record: dict, img, prev_img, out_dir: str, map_it: bool = True, 
         record["diff"] = f"image sizes differ ({img.shape[1]}x{img.shape[0]} " \
                          f"against {prev_img.shape[1]}x{prev_img.shape[0]})"
         return None
-    d = np.abs(io.colour(img).astype(np.float64) - io.colour(prev_img))
+    with np.errstate(invalid="ignore"):  # Inf - Inf: NaN, written as null and named in results.json (review31)
+        d = np.abs(io.colour(img).astype(np.float64) - io.colour(prev_img))
     record["max_abs_diff"] = float(d.max())
     record["mean_abs_diff"] = float(d.mean())
     if mask is not None and mask.shape == d.shape[:2] and mask.any():
         record["mean_abs_diff_medium"] = float(d[mask].mean())
     record["pixels_over_1_255"] = int(np.sum(d.max(axis=-1) > 1 / 255))
-    scaled = np.clip(d * 32.0, 0, 1)  # 1/255 -> 1/8 of full scale
+    # 1/255 -> 1/8 of full scale; a non-finite difference (an Inf or NaN pixel) at full scale (review68: NaN was
+    # cast to uint8, 0 here, drawn as no difference, with numpy's "invalid value encountered in cast")
+    scaled = np.clip(np.nan_to_num(d * 32.0, nan=1.0, posinf=1.0, neginf=1.0), 0, 1)
     if scaled.shape[2] == 1:  # a luminance film's difference: grey
         scaled = np.repeat(scaled, 3, axis=2)
     io.write_png(os.path.join(out_dir, "diff_" + record["name"] + ".png"),

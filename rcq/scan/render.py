@@ -292,9 +292,21 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             written[0] += 1
 
     where = None if serial else os.path.dirname(os.path.abspath(out))
+    # a local cluster (--workers N) started before the frames' folder is made (review68: one that could not
+    # start left an empty .NAME.frames/ beside the movie); stopped last, where the render loop has not
+    started = None
+    if not serial:
+        if os.path.isdir(store.folder):  # another orbit writing this movie: refused before a cluster starts
+            store.lock.take(store.folder)
+        try:
+            started = distribute.Started(workers, scheduler)
+        except BaseException:
+            store.lock.release()
+            raise
     # serial: the scene loaded without writing it (rcq.scan.scene.load_scene), its key that of the written one
     folder = contextlib.nullcontext() if serial else _scene_folder(where)
-    with _movie_kept(out, n, store), contextlib.closing(store), folder as tmp, movie_writer(out, fps) as add:
+    with started or contextlib.nullcontext(), _movie_kept(out, n, store), contextlib.closing(store), \
+            folder as tmp, movie_writer(out, fps) as add:
         if serial:
             key = _scan_orbit_key(prep, raycast, s.spp, looks)
         else:
@@ -320,7 +332,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
             results = ((k, _turn(scene, params, looks[k], s.spp)) for k in todo)
             ex = contextlib.nullcontext()
         else:
-            ex = distribute.executor(workers, scheduler)
+            ex = started
         try:
             with ex as cluster:
                 if not serial:
