@@ -372,7 +372,7 @@ def cmd_render(args) -> int:
     from rcq.errors import OptionError
     from rcq.io import images as io
     from rcq.io.readers import is_scan
-    from rcq.io.scene import load_scene_with, render
+    from rcq.io.scene import integrator_name, load_scene_with, render
 
     out = args.output
     if (args.workers or args.scheduler) and not args.orbit:
@@ -423,13 +423,13 @@ def cmd_render(args) -> int:
         import mitsuba as mi
 
         _warn(f"--integrator raycast: rendering with raycast (its defaults and any --raycast options) in place of "
-              f"the scene's integrator, {_integrator_name(integrator)}, whose settings are not used")
+              f"the scene's integrator, {integrator_name(integrator)}, whose settings are not used")
         integrator = mi.load_dict({"type": "raycast"})
     if opts:
         renderer = getattr(integrator, "renderer", None)
         if renderer is None:
             raise OptionError(f"--raycast sets options of the raycast integrator; this scene's integrator is "
-                              f"{_integrator_name(integrator)}: add --integrator raycast to render it with raycast "
+                              f"{integrator_name(integrator)}: add --integrator raycast to render it with raycast "
                               "instead")
         renderer.set_options(**opts)
     index = args.sensor or 0
@@ -485,17 +485,6 @@ def cmd_render(args) -> int:
         io.write_png(png, io.xyz_to_rgb(img) if xyz else img)
     print(f"rendered {args.scene} at {w}x{h} in {seconds:.3f} s -> {out}, {png}")
     return 0
-
-
-def _integrator_name(integrator) -> str:
-    """An integrator as its XML says it (``volpath``, ``path``, ...: the first word of its description, e.g.
-    ``VolumetricSimplePathIntegrator[...]`` is volpath), else its class name."""
-    text = str(integrator).split("[", 1)[0].strip()
-    known = {"VolumetricSimplePathIntegrator": "volpath", "VolumetricPathIntegrator": "volpath",
-             "VolumetricMISPathIntegrator": "volpathmis", "PathIntegrator": "path", "DirectIntegrator": "direct",
-             "AOVIntegrator": "aov", "PRBIntegrator": "prb", "DepthIntegrator": "depth"}
-    name = known.get(text) or known.get(integrator.class_name())
-    return name or text or integrator.class_name()
 
 
 def _colour_and_opacity(sensor, img):

@@ -146,7 +146,11 @@ def test_threads_and_workers_say_what_they_mean_on_cuda(monkeypatch, capsys):
 
     monkeypatch.setattr(mi, "variant", lambda: "cuda_ad_rgb")
     monkeypatch.setattr(distributed, "LocalCluster", refuse)
-    with pytest.warns(UserWarning, match="worker processes share this machine's GPU"), pytest.raises(Refused):
+    # a cluster that cannot start is said in one line, nothing written (review68), the cause named
+    from rcq.errors import RcqError
+
+    with pytest.warns(UserWarning, match="worker processes share this machine's GPU"), \
+            pytest.raises(RcqError, match=r"did not start \(Refused\)"):
         with distribute.executor(workers=3):
             pass
 

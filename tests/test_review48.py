@@ -136,7 +136,8 @@ def test_a_grid_tensor_of_the_wrong_rank_names_the_key_and_the_shape_to_give():
     err = cause(info.value)
     assert isinstance(err, SceneError), repr(err)
     assert "shape (16, 16, 16)" in str(err) and f"'{KEY}' a (Z, Y, X, 1) tensor" in str(err), str(err)
-    params[KEY] = mi.TensorXf(np.repeat(_blob()[..., None], 3, axis=-1))
+    # channels that differ (equal ones are read as the one field since review69)
+    params[KEY] = mi.TensorXf(np.stack([_blob(), 0.5 * _blob(), _blob()], axis=-1).astype(np.float32))
     params.update()
     with pytest.raises(RuntimeError) as info:
         mi.render(scene)

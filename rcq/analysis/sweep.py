@@ -144,7 +144,7 @@ INTEGRATORS = (None, "raycast")
 
 
 def _integrator_name(integrator) -> str:
-    from rcq.cli import _integrator_name as name  # volpath, path, ... as the XML says it
+    from rcq.io.scene import integrator_name as name  # volpath, path, ... as the XML says it
 
     return name(integrator)
 

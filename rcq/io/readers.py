@@ -1610,9 +1610,9 @@ def _read_vol(path: str, spacing=None) -> np.ndarray:
                           f"{','.join(f'{v:.6g}' for v in voxel)} (--spacing)", stacklevel=3)
     arr = np.fromfile(path, dtype="<f4", offset=HEADER.size).reshape(z, y, x, c)
     if c != 1:  # equal channels (mi.VolumeGrid of a grey RGB array) are that channel, as for a scene's gridvolume
-        from rcq.volume.grid import _channels_equal
+        from rcq.io.volfile import channels_equal
 
-        if not _channels_equal(arr):
+        if not channels_equal(arr):
             raise SceneError(f"scan {path!r}: a volume file of {c} channels that differ; rcq renders one scalar "
                              "channel (write one channel, e.g. its magnitude); channels equal in every voxel are "
                              "read as it")

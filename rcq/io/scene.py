@@ -596,3 +596,14 @@ def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
     for hook in list(RENDER_HOOKS):
         hook()
     return out
+
+
+def integrator_name(integrator) -> str:
+    """An integrator as its XML says it (``volpath``, ``path``, ...: the first word of its description, e.g.
+    ``VolumetricSimplePathIntegrator[...]`` is volpath), else its class name."""
+    text = str(integrator).split("[", 1)[0].strip()
+    known = {"VolumetricSimplePathIntegrator": "volpath", "VolumetricPathIntegrator": "volpath",
+             "VolumetricMISPathIntegrator": "volpathmis", "PathIntegrator": "path", "DirectIntegrator": "direct",
+             "AOVIntegrator": "aov", "PRBIntegrator": "prb", "DepthIntegrator": "depth"}
+    name = known.get(text) or known.get(integrator.class_name())
+    return name or text or integrator.class_name()

@@ -186,3 +186,14 @@ def check_vol(path: str, memory: int | None = None) -> tuple[int, int, int, int]
             f"but the file has {size} bytes"
         )
     return x, y, z, c
+
+
+def channels_equal(data: np.ndarray, block: int = 1 << 22) -> bool:
+    """Whether every channel of a (Z, Y, X, C) array equals the first in every voxel (NaN compares unequal:
+    refused as channels that differ, before the NaN check could name it), a few z slices at a time (a mask of
+    the whole grid was 400 MiB at 512^3 x 3)."""
+    z = data.shape[0]
+    step = max(1, block // max(1, int(np.prod(data.shape[1:]))))
+    return all(np.array_equal(data[k:k + step, ..., 1:], np.broadcast_to(data[k:k + step, ..., :1],
+                                                                          data[k:k + step, ..., 1:].shape))
+               for k in range(0, z, step))

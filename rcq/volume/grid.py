@@ -21,6 +21,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.errors import SceneError
+from rcq.io.volfile import channels_equal
 from rcq.volume.placement import _aligned, grid_to_local
 
 
@@ -584,17 +585,6 @@ def _host_values(tensor) -> np.ndarray:
     return np.array(tensor, dtype=np.float32)
 
 
-def _channels_equal(data: np.ndarray, block: int = 1 << 22) -> bool:
-    """Whether every channel of a (Z, Y, X, C) array equals the first in every voxel (NaN compares unequal:
-    refused as channels that differ, before the NaN check could name it), a few z slices at a time (a mask of
-    the whole grid was 400 MiB at 512^3 x 3)."""
-    z = data.shape[0]
-    step = max(1, block // max(1, int(np.prod(data.shape[1:]))))
-    return all(np.array_equal(data[k:k + step, ..., 1:], np.broadcast_to(data[k:k + step, ..., :1],
-                                                                          data[k:k + step, ..., 1:].shape))
-               for k in range(0, z, step))
-
-
 def _device_values(tensor):
     """The flat float32 device array of a ``sigma_t.data`` tensor of one channel (its values, detached),
     for :meth:`Grid.store`; None where it is not one."""
@@ -758,7 +748,7 @@ def _grid_of(shape, data_format: str) -> Grid:
     if data.ndim != 4:  # a (Z, Y, X) tensor left by params.update() after Mitsuba's own refusal of it
         raise SceneError(f"the 'sigma_t' grid has shape {tuple(data.shape)}: give mi.traverse's {key} a "
                          "(Z, Y, X, 1) tensor (one channel)")
-    if data.shape[3] != 1 and not _channels_equal(data):
+    if data.shape[3] != 1 and not channels_equal(data):
         raise SceneError(
             f"the 'sigma_t' grid has {data.shape[3]} channels; the ray caster needs one (a scalar field; "
             "channels equal in every voxel are taken as it), and these differ. Select one channel when writing "
