@@ -133,9 +133,9 @@ def test_a_windows_table_takes_one_uniform_cut_and_equals_the_64_cut_table(lengt
     from rcq.volume import preintegrate as P
 
     tf = WindowTF(4.0, 4.8, color=(1, 0.5, 0.25), alpha=0.7, outside_color=(0.2, 0.2, 0.2))
-    assert P.piece_cuts(tf, length) == 1
-    assert P.piece_cuts(LinearTF([[0, 0, 0, 0, 0], [1, 1, 1, 1, 0.5]]), length) == 64
+    assert P.piece_cuts(tf) == 1
+    assert P.piece_cuts(LinearTF([[0, 0, 0, 0, 0], [1, 1, 1, 1, 0.5]])) == 64
     one = np.array(P.build_table(tf, 0.0, 10.0, 129, length))
-    monkeypatch.setattr(P, "piece_cuts", lambda tf, lam, substeps=64: substeps)
+    monkeypatch.setattr(P, "piece_cuts", lambda tf, substeps=64: substeps)
     many = np.array(P.build_table(tf, 0.0, 10.0, 129, length))
     assert one[..., 3].max() > 0.2 and np.abs(one - many).max() < 1e-6  # 1 - 0.3^0.25 = 0.26 at the shortest

@@ -63,21 +63,32 @@ def build_table(tf, lo: float, hi: float, n: int, length_over_h: float, substeps
     return _build_table_midpoint(tf, lo, hi, n, length_over_h, substeps)
 
 
+def _entries(lo: float, hi: float, n: int):
+    """``(idx, s_f, s_b)`` of the table's n x n entries: s_f by row, s_b by column, over [lo, hi]. The data's
+    range and the step are opaque values (kernel inputs, not literals): new data (a density fit) or a new f
+    (params.update()) reuse the compiled kernel; the same float32 values as literals."""
+    idx = dr.arange(mi.UInt32, n * n)
+    i, j = idx // n, idx % n
+    step = dr.opaque(mi.Float, (hi - lo) / max(n - 1, 1))
+    lo_f = dr.opaque(mi.Float, lo)
+    return idx, lo_f + mi.Float(i) * step, lo_f + mi.Float(j) * step
+
+
+def _tensor(idx, n: int, C, alpha):
+    """The (n, n, 4) table of the entries' colours ``C`` and opacities ``alpha``."""
+    flat = dr.zeros(mi.Float, n * n * 4)
+    for c, val in enumerate((C[0], C[1], C[2], alpha)):
+        dr.scatter(flat, val, idx * 4 + c)
+    return mi.TensorXf(flat, shape=(n, n, 4))
+
+
 @dr.syntax
 def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
     """:func:`build_table` for a linear or window TF: the pieces between the uniform cuts and the TF's
     breaks, each in closed form (see the module docstring)."""
     from rcq.optics.transfer import WindowTF
 
-    idx = dr.arange(mi.UInt32, n * n)
-    i, j = idx // n, idx % n
-    # the data's range and the step as opaque values (kernel inputs, not literals): new data (a density
-    # fit) or a new f (params.update()) reuse the compiled kernel; the same float32 values as literals
-    op = lambda v: dr.opaque(mi.Float, v)  # noqa: E731
-    step = op((hi - lo) / max(n - 1, 1))
-    lo_f = op(lo)
-    s_f = lo_f + mi.Float(i) * step
-    s_b = lo_f + mi.Float(j) * step
+    idx, s_f, s_b = _entries(lo, hi, n)
     d = s_b - s_f
     classify = tf.eval  # a callable: the TF dataclass itself must not enter the loop
     window = type(tf) is WindowTF
@@ -86,7 +97,7 @@ def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, 
     K = len(x)
     X = mi.Float(x)
     lam = dr.opaque(mi.Float, length_over_h)
-    substeps = piece_cuts(tf, length_over_h, substeps)
+    substeps = piece_cuts(tf, substeps)
     inv_m = 1.0 / substeps
     first, end = _substeps_to_take(tf, s_f, s_b, substeps)
     u = mi.Float(first) * inv_m
@@ -121,13 +132,10 @@ def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, 
         k = dr.select(u_cut <= u_next, k + 1, k)
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
-    flat = dr.zeros(mi.Float, n * n * 4)
-    for c, val in enumerate((C[0], C[1], C[2], one_minus_exp(mi.Float(dr.minimum(tau, 1e30))))):
-        dr.scatter(flat, val, idx * 4 + c)
-    return mi.TensorXf(flat, shape=(n, n, 4))
+    return _tensor(idx, n, C, one_minus_exp(mi.Float(dr.minimum(tau, 1e30))))
 
 
-def piece_cuts(tf, length_over_h: float, substeps: int = 64) -> int:
+def piece_cuts(tf, substeps: int = 64) -> int:
     r"""How many uniform cuts M' (of ``substeps``) :func:`_build_table_pieces` makes in each entry.
 
     A window's opacity and colour are constant on every piece between its breaks (its ends), so the piece's
@@ -211,21 +219,13 @@ def _piece_weights(x, S):
 @dr.syntax
 def _build_table_midpoint(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
     """(n, n, 4) TensorXf: (C_r, C_g, C_b, alpha) for s_f (rows) x s_b (columns)."""
-    idx = dr.arange(mi.UInt32, n * n)
-    i, j = idx // n, idx % n
-    # the data's range and the step as opaque values (kernel inputs, not literals): new data (a density
-    # fit) or a new f (params.update()) reuse the compiled kernel; the same float32 values as literals
-    op = lambda v: dr.opaque(mi.Float, v)  # noqa: E731
-    step = op((hi - lo) / max(n - 1, 1))
-    lo_f = op(lo)
-    s_f = lo_f + mi.Float(i) * step
-    s_b = lo_f + mi.Float(j) * step
+    idx, s_f, s_b = _entries(lo, hi, n)
     classify = tf.eval  # a callable: the TF dataclass itself must not enter the loop
     # M sub-segments: plain float32 sums suffice (M <= a few hundred terms).
     tau = dr.zeros(mi.Float, n * n)
     C = dr.zeros(mi.Color3f, n * n)
     inv_m = 1.0 / substeps
-    tau_scale = op(length_over_h * inv_m)
+    tau_scale = dr.opaque(mi.Float, length_over_h * inv_m)
     k, k_end = _substeps_to_take(tf, s_f, s_b, substeps)
     while k < k_end:
         u = (mi.Float(k) + 0.5) * inv_m
@@ -234,10 +234,7 @@ def _build_table_midpoint(tf, lo: float, hi: float, n: int, length_over_h: float
         C += dr.exp(-tau) * one_minus_exp(tau_k) * color
         tau += tau_k
         k += 1
-    flat = dr.zeros(mi.Float, n * n * 4)
-    for c, val in enumerate((C[0], C[1], C[2], one_minus_exp(tau))):
-        dr.scatter(flat, val, idx * 4 + c)
-    return mi.TensorXf(flat, shape=(n, n, 4))
+    return _tensor(idx, n, C, one_minus_exp(tau))
 
 
 def _substeps_to_take(tf, s_f, s_b, substeps: int):
