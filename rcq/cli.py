@@ -443,7 +443,8 @@ def cmd_render(args) -> int:
     if args.alpha and "opacity" not in integrator.aov_names():  # what _colour_and_opacity looks for
         raise OptionError("--alpha: an alpha channel needs the opacity AOV (a fourth channel) in the image: set "
                           "raycast's opacity_aov=true (--raycast opacity_aov=true); a film's own alpha "
-                          "(pixel_format rgba) is 1 wherever a ray was traced, not the volume's opacity")
+                          "(pixel_format rgba) is Mitsuba's, by volpath's rule: 1 in every pixel where the scene "
+                          "has an environment emitter, else a noisy estimate of the opacity, not the opacity itself")
     from rcq.scan.check import scene_warnings
 
     for line in scene_warnings(scene, integrator):

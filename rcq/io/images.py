@@ -550,7 +550,8 @@ def write_image(path: str, img, *, alpha: bool = False, exposure: float = 0.0) -
         if arr.shape[2] != 4:
             raise RcqError("an alpha channel needs the opacity AOV (a fourth channel) in the image: set raycast's "
                            "opacity_aov=true (--raycast opacity_aov=true); a film's own alpha (pixel_format rgba) "
-                           "is 1 wherever a ray was traced, not the volume's opacity")
+                           "is Mitsuba's, by volpath's rule: 1 in every pixel where the scene has an environment "
+                           "emitter, else a noisy estimate of the opacity, not the opacity itself")
         a = np.clip(arr[..., 3:4], 0.0, 1.0)
         rgb = np.where(a > 0, rgb / np.maximum(a, 1e-12), 0.0)
         out = np.concatenate([srgb8(rgb, exposure), np.round(a * 255.0).astype(np.uint8)], axis=2)

@@ -192,11 +192,17 @@ class LinearTF:
                 "transfer function: 'points' must be rows of 5 numbers (value r g b alpha), "
                 f"got shape {pts.shape}"
             )
-        if not np.all(np.isfinite(pts[:, 0])):
-            raise OptionError("transfer function: control-point values must be finite")
-        if np.any(np.diff(pts[:, 0]) <= 0):
+        bad = np.flatnonzero(~np.isfinite(pts[:, 0]))
+        if bad.size:  # the row named, as the colour and opacity checks below name theirs
+            i = int(bad[0])
+            raise OptionError(f"transfer function: control point {i + 1}: its value must be finite "
+                              f"(got {pts[i, 0]:g}); control-point values must be finite")
+        down = np.flatnonzero(np.diff(pts[:, 0]) <= 0)
+        if down.size:
+            k = int(down[0])
             raise OptionError(
-                "transfer function: control-point values must be strictly increasing "
+                f"transfer function: control point {k + 2} (value {pts[k + 1, 0]:g}) is not above control point "
+                f"{k + 1} (value {pts[k, 0]:g}): control-point values must be strictly increasing "
                 f"(got {pts[:, 0].tolist()})"
             )
         _check_float32_segments(pts)
@@ -540,11 +546,16 @@ def _curve(name: str, rows, width: int) -> np.ndarray:
         raise OptionError(f"transfer function: '{name}' must be rows of {width} numbers (got {rows!r})") from None
     if arr.ndim != 2 or arr.shape[1] != width or arr.shape[0] < 1:
         raise OptionError(f"transfer function: '{name}' must be rows of {width} numbers (got shape {arr.shape})")
-    if not np.all(np.isfinite(arr)):
-        raise OptionError(f"transfer function: '{name}' must be finite")
-    if np.any(np.diff(arr[:, 0]) <= 0):
-        raise OptionError(f"transfer function: the values of '{name}' must be strictly increasing "
-                          f"(got {arr[:, 0].tolist()})")
+    bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
+    if bad.size:
+        i = int(bad[0])
+        raise OptionError(f"transfer function: '{name}' must be finite (row {i + 1}: {arr[i].tolist()})")
+    down = np.flatnonzero(np.diff(arr[:, 0]) <= 0)
+    if down.size:
+        k = int(down[0])
+        raise OptionError(f"transfer function: the values of '{name}' must be strictly increasing (row {k + 2}, "
+                          f"value {arr[k + 1, 0]:g}, is not above row {k + 1}, value {arr[k, 0]:g}; got "
+                          f"{arr[:, 0].tolist()})")
     check_float32_distinct(arr[:, 0], f"'{name}'")
     _check_unit(f"the colours or opacities of '{name}'", arr[:, 1:])
     return arr
