@@ -203,7 +203,7 @@ def colour_space(scene) -> str:
 
 def metrics(img: np.ndarray, ref: np.ndarray) -> dict:
     """Errors of ``img`` against ``ref`` over their colour channels (:func:`rcq.io.images.colour`: R, G, B,
-    or Y of a luminance film; a film's alpha, 1 in both wherever a ray was traced, left out); PSNR with the
+    or Y of a luminance film; a film's alpha, Mitsuba's (1 with an environment emitter), left out); PSNR with the
     reference's peak."""
     img, ref = io.colour(img), io.colour(ref)
     d = img.astype(np.float64) - ref
