@@ -658,11 +658,14 @@ def cmd_fit(args) -> int:
 
 
 def cmd_scenes(args) -> int:
+    import shlex
+
     import rcq.scenes
 
     folder = rcq.scenes.materialise(args.output)
     print(f"scenes in {folder}: {', '.join(n[:-4] for n in rcq.scenes.names())} "
-          f"(render one by name, e.g. rcq render demo -o out/demo.exr, or as {os.path.join(folder, 'demo.xml')})")
+          f"(render these files, e.g. rcq render {shlex.quote(os.path.join(folder, 'demo.xml'))} -o out/demo.exr; a name alone, "
+          "rcq render demo, renders the packaged copy, not edits made here)")
     return 0
 
 
