@@ -663,8 +663,9 @@ def cmd_scenes(args) -> int:
     import rcq.scenes
 
     folder = rcq.scenes.materialise(args.output)
+    demo = shlex.quote(os.path.join(folder, "demo.xml"))
     print(f"scenes in {folder}: {', '.join(n[:-4] for n in rcq.scenes.names())} "
-          f"(render these files, e.g. rcq render {shlex.quote(os.path.join(folder, 'demo.xml'))} -o out/demo.exr; a name alone, "
+          f"(render these files, e.g. rcq render {demo} -o out/demo.exr; a name alone, "
           "rcq render demo, renders the packaged copy, not edits made here)")
     return 0
 
