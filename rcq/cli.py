@@ -152,6 +152,102 @@ def _sigterm_as_interrupt():
         signal.signal(signal.SIGTERM, previous)
 
 
+#: seconds a render under way may go on after a Ctrl-C or SIGTERM before the process stops without it
+#: (``RCQ_STOP_GRACE_S`` sets it)
+STOP_GRACE_S = 3.0
+
+
+@contextlib.contextmanager
+def _stuck_renders_stopped():
+    """A Ctrl-C or SIGTERM that lands in a render which is still running :data:`STOP_GRACE_S` seconds later
+    (the same call of :class:`rcq.errors.native_work`) stops the process: rcq's temporaries removed (the output
+    folder keeps its earlier files whole, as after any interrupt), ``rcq: terminated`` / ``interrupted`` said,
+    exit 143 / 130. Python runs its signal handlers only between bytecodes, and Dr.Jit runs a kernel to its
+    end: volpath on a dense medium (millions of null collisions a path) went on for hours after ``timeout``'s
+    SIGTERM, stoppable by SIGKILL alone (review73). Mitsuba's own ``ScopedSignalHandler`` (its render's SIGINT:
+    ``Integrator::cancel()``, then the previous handler) stops scalar variants' blocks, not a JIT kernel. The
+    signal reaches a watching thread through Python's wakeup fd (:func:`signal.set_wakeup_fd`), which the
+    interpreter writes from its C handler whatever the main thread is doing; a render that returns within the
+    grace unwinds as before (``_Terminated``, KeyboardInterrupt). Main thread only, and only where no one else
+    holds the wakeup fd."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    try:
+        previous = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except (ValueError, OSError):
+        previous = None
+    if previous != -1:  # someone else's (or none could be set): left as it was
+        if previous is not None:
+            signal.set_wakeup_fd(previous)
+        os.close(r)
+        os.close(w)
+        yield
+        return
+    grace = STOP_GRACE_S
+    with contextlib.suppress(ValueError):
+        grace = float(os.environ.get("RCQ_STOP_GRACE_S", grace))
+    watcher = threading.Thread(target=_watch_signals, args=(r, grace), name="rcq: signals", daemon=True)
+    watcher.start()
+    try:
+        yield
+    finally:
+        signal.set_wakeup_fd(-1)
+        os.close(w)  # the watcher reads the end of the pipe and closes its side
+
+
+def _watch_signals(r: int, grace: float) -> None:
+    import signal
+    import time
+
+    from rcq.errors import native_work
+
+    try:
+        while True:
+            try:
+                data = os.read(r, 64)
+            except InterruptedError:
+                continue
+            except OSError:
+                return
+            if not data:
+                return
+            for signum in data:
+                if signum not in (signal.SIGINT, signal.SIGTERM):
+                    continue
+                call = native_work.active
+                if not call:
+                    continue
+                end = time.monotonic() + grace
+                while time.monotonic() < end and native_work.active == call:
+                    time.sleep(0.05)
+                if native_work.active == call:  # the same render, still in its kernel
+                    _stop_now(signum == signal.SIGTERM, grace)
+    finally:
+        with contextlib.suppress(OSError):
+            os.close(r)
+
+
+def _stop_now(terminated: bool, grace: float) -> None:
+    """End the process from the watching thread: the main thread is inside a kernel and cannot unwind."""
+    with contextlib.suppress(Exception):
+        from rcq.io.images import remove_live
+
+        remove_live()
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()
+    with contextlib.suppress(Exception):
+        print(f"rcq: {'terminated' if terminated else 'interrupted'}: the render under way did not stop within "
+              f"{grace:g} s of the signal (Dr.Jit runs a kernel to its end), so rcq stopped at once; nothing of "
+              "this run was kept (an output folder keeps its earlier files)", file=sys.stderr, flush=True)
+    os._exit(143 if terminated else 130)
+
+
 def _say_interrupted(exc: BaseException) -> int:
     """``rcq: interrupted``, with what was kept where the command says (:class:`rcq.errors.Interrupted`);
     ``rcq: terminated`` and 143 (128 + SIGTERM) for a SIGTERM."""
@@ -1037,7 +1133,7 @@ def _main(argv) -> int:
         import warnings
 
         with warnings.catch_warnings(), _threads_kept(), _mitsuba_kept(), _progress_kept(), \
-                _sigterm_as_interrupt():  # all restored after
+                _sigterm_as_interrupt(), _stuck_renders_stopped():  # all restored after
             warnings.showwarning = lambda message, *_, **__: _warn(str(message))  # as lines of rcq's own
             return args.func(args)
     except SystemExit:

@@ -106,6 +106,29 @@ class sigint_held:  # noqa: N801 - used as a context manager, as contextlib's ar
         return bool(hold._held)
 
 
+class native_work:  # noqa: N801 - used as a context manager, as contextlib's are
+    """Mark a call into Dr.Jit's and Mitsuba's native code that may run long without returning to Python: a
+    render (volpath's whole image is one kernel, which Dr.Jit runs to its end). Python acts on a signal only
+    between bytecodes, so a Ctrl-C or SIGTERM that lands inside it waits for the kernel: ``rcq compare`` on a
+    dense medium (absorb.xml at scale 1e7, 8x8, --quick) went on 80 s after ``timeout``'s SIGTERM, and one
+    of millions of null collisions per path ran for hours, stoppable by SIGKILL alone (review73).
+    :func:`rcq.cli.main` watches the signals and stops the process itself where the same marked call is
+    still running a few seconds after one (:data:`active` names the call: 0, none; each call its own
+    number)."""
+
+    active = 0
+    _calls = 0
+
+    def __enter__(self):
+        native_work._calls += 1
+        self._outer, native_work.active = native_work.active, native_work._calls
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        native_work.active = self._outer
+        return False
+
+
 #: what ``rcq: interrupted`` says of a Ctrl-C held by :class:`sigint_held`
 STARTING = "while rcq was starting (nothing done)"
 

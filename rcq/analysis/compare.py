@@ -704,6 +704,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         raise OptionError(f"compare: no medium has any extinction ({said}): raycast and volpath both render the "
                           "environment exactly, and the test would PASS on 0 values whatever raycast does; give "
                           "the medium a positive scale and sigma_t")
+    nulls = dense_medium_check(scene, grids, mask, quick, progress)
     outside = sensor_medium_outside(scene)
     sensor = scene.sensors()[0]
     if outside is not None and sensor.get_medium().is_homogeneous():  # no agreement to test: different scenes
@@ -757,7 +758,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     result: dict = {"scene": os.path.realpath(scene_path), "res": res, "albedo": albedo,
                     "volpath_max_depth": max_depth,
                     "sampler": scene.sensors()[0].sampler().class_name(), "scene_sampler": sampler,
-                    "colour_space": colour_space(scene),
+                    "colour_space": colour_space(scene), "volpath_null_collisions": nulls,
                     "key": render_key(scene_path, scene, defines, integrator=probe,
                                       extra={"quick": quick, "volpath": str(volpath)})}
 
@@ -947,6 +948,65 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         for r in rows:
             w.writerow([r[c] for c in cols])
     return result
+
+
+#: expected null collisions per volpath path (the mean over the medium's pixels) above which compare refuses to
+#: start: the bundled absorb.xml and scatter.xml have 6.5, a fog tunnel with a dense block (fog.xml's grid) 170
+NULL_COLLISIONS_REFUSED = 1000.0
+#: ... and above which it says volpath will be slow
+NULL_COLLISIONS_SLOW = 100.0
+
+
+def _duration(seconds: float) -> str:
+    for unit, size in (("days", 86400.0), ("hours", 3600.0), ("minutes", 60.0)):
+        if seconds >= 2 * size:
+            return f"{seconds / size:.0f} {unit}"
+    return f"{seconds:.0f} s"
+
+
+def volpath_paths(quick: bool) -> int:
+    """The volpath paths compare traces per pixel: the agreement's batches, the speed rows' spp, and the
+    unlimited-depth render of a scattering medium (at most)."""
+    B, spp = (6, 64) if quick else (8, 256)
+    return B * spp + sum(SPP_SWEEP[:3] if quick else SPP_SWEEP) + spp * (2 if quick else 4)
+
+
+def dense_medium_check(scene, grids, mask, quick: bool, progress) -> dict:
+    """volpath's expected null collisions per path (:mod:`rcq.analysis.collisions`), said where many and
+    refused (an OptionError, before anything is rendered) where absurd: the mean over the medium's pixels
+    above :data:`NULL_COLLISIONS_REFUSED`. Each null collision is a lookup of the grid in a kernel that Dr.Jit
+    runs to its end: absorb.xml at scale 1e7 (1.05e4 a path, up to 1.0e6) ran 80 s past a SIGTERM at 8x8
+    --quick, and would take hours at compare's 48x48 (review73)."""
+    from rcq.analysis.collisions import expected_null_collisions, majorant
+
+    n = expected_null_collisions(scene, grids)
+    seen = n[mask] if mask.shape == n.shape else n.ravel()
+    mean = float(seen.mean()) if seen.size else 0.0
+    peak = float(n.max(initial=0.0))
+    paths = volpath_paths(quick)
+    total = float(n.sum()) * paths
+    out = {"mean_per_path": mean, "max_per_path": peak, "paths_per_pixel": paths, "total": total}
+    if mean <= NULL_COLLISIONS_SLOW:
+        return out
+    dense = max(grids, key=majorant)
+    mu = majorant(dense)
+    corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ dense.to_world.T
+    diagonal = float(np.linalg.norm(corners[:, :3].max(axis=0) - corners[:, :3].min(axis=0)))
+    what = (f"volpath is expected to make {mean:.3g} null collisions a path (mean over the medium's pixels; up to "
+            f"{peak:.3g}), {total:.3g} in compare's {paths} paths a pixel: the medium "
+            f"{dense.shape_id or '(no id)'!r} has majorant {mu:.3g} (scale {dense.scale:g} x largest sigma_t "
+            f"{float(np.max(dense.data, initial=0.0)):g}) over a box {diagonal:.3g} across, and a path makes a "
+            "tentative collision every 1/majorant where the medium is thinner than that")
+    if mean > NULL_COLLISIONS_REFUSED:
+        raise OptionError(
+            f"compare: {what}; at 2 million a second (2 LLVM cores) that is {_duration(total / 2e6)} of kernels "
+            "that Dr.Jit cannot stop midway. Lower the "
+            f"medium's scale or its sigma_t (a CT's attenuation per millimetre in a scene in metres is 1000 "
+            f"times too large; the bundled absorb.xml makes 6.5 a path, the limit is {NULL_COLLISIONS_REFUSED:g}), "
+            "or render raycast alone (rcq render / rcq sweep: its cost does not grow with the density); a volpath "
+            "image by itself at low spp: rcq render SCENE -D integrator=volpath --spp 4 (one render; Ctrl-C stops it)")
+    progress(f"NOTE: {what}: its renders will be slow")
+    return out
 
 
 def coverage_line(covered: dict) -> str:

@@ -7,6 +7,7 @@ truncated image under the final name.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import re
@@ -68,6 +69,22 @@ _OWNED = re.compile(r"^\.rcq-(?:[a-z]+-)?(\d+)-([0-9a-f]{6})-")
 _UNOWNED = re.compile(r"^(?:\.rcq-(?:staged-|orbit-)?|rcq-scan-)[a-z0-9_]{8}(?:\.[A-Za-z0-9]{1,5})?$")
 UNOWNED_AGE_S = 24 * 3600
 _CLEANED: set = set()  # the folders this process has cleaned (once each)
+#: the temporary files and folders this process is writing now (:func:`atomic_path`, :func:`staged`): what
+#: :func:`remove_live` takes away where the process must stop at once (a render that a signal cannot stop)
+LIVE: set = set()
+
+
+def remove_live() -> None:
+    """Remove every temporary of :data:`LIVE` (the process is about to end without unwinding)."""
+    import shutil
+
+    for path in list(LIVE):
+        if os.path.isdir(path):
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+    LIVE.clear()
 
 
 def _alive(pid: int) -> bool:
@@ -261,6 +278,7 @@ def atomic_path(path: str, suffix: str):
                            "folder you can write to") from None
         raise
     os.close(fd)
+    LIVE.add(tmp)
     try:
         yield tmp
         umask = os.umask(0)
@@ -268,6 +286,7 @@ def atomic_path(path: str, suffix: str):
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; images are ordinary files
         os.replace(tmp, path)
     finally:
+        LIVE.discard(tmp)
         if os.path.exists(tmp):
             os.unlink(tmp)
 
@@ -291,6 +310,7 @@ def staged(out_dir: str):
             os.makedirs(out_dir, exist_ok=True)
             remove_stale(out_dir)
             stage.append(tempfile.mkdtemp(prefix=temp_prefix("staged"), dir=out_dir))
+            LIVE.add(stage[0])
         return os.path.join(stage[0], name)
 
     try:
@@ -303,6 +323,7 @@ def staged(out_dir: str):
                 os.replace(os.path.join(stage[0], name), os.path.join(out_dir, name))
     finally:
         if stage:
+            LIVE.discard(stage[0])
             shutil.rmtree(stage[0], ignore_errors=True)
 
 

@@ -591,8 +591,11 @@ def render(scene, *, integrator=None, spp=None, seed=0, sensor=0) -> np.ndarray:
         raise OptionError(f"spp must be a positive integer (got {spp})")
     check_scene(scene, spp, sensor)
     kw = {"spp": int(spp)} if spp else {}
-    img = mi.render(scene, integrator=integ, seed=seed, sensor=sensor, **kw)
-    out = np.array(img, dtype=np.float32)
+    from rcq.errors import native_work
+
+    with native_work():  # a signal that lands here waits for the kernel: rcq.cli stops a render that goes on
+        img = mi.render(scene, integrator=integ, seed=seed, sensor=sensor, **kw)
+        out = np.array(img, dtype=np.float32)
     for hook in list(RENDER_HOOKS):
         hook()
     return out

@@ -1,0 +1,92 @@
+r"""volpath's null collisions, expected before it runs.
+
+Mitsuba 3.9.1's ``volpath`` samples a heterogeneous medium by delta tracking against the medium's global
+majorant :math:`\bar\mu = \text{scale}\cdot\max\sigma_t` (``HeterogeneousMedium::get_majorant``; 3.9.1 has no
+majorant grid): along a ray, tentative collisions come at rate :math:`\bar\mu`, each real with probability
+:math:`\sigma_t(t)/\bar\mu` (absorbed, or scattered), else null, and the path goes on. The expected number of
+null collisions before a real one (or the exit) is
+
+.. math::
+
+    N_{null} = \int_0^L (\bar\mu - \sigma_t(t))\,T(t)\,dt, \qquad T(t) = e^{-\int_0^t \sigma_t},
+
+computed here along each pixel centre's camera ray through the volume's box, with :math:`\sigma_t` constant
+on steps of half a voxel (its value at the step's midpoint), each step's integral exact:
+:math:`(\bar\mu - \sigma_k)\,T_k\,(1 - e^{-\sigma_k h})/\sigma_k`. A homogeneous medium has none (its majorant
+is its :math:`\sigma_t`). Where the medium is dense and has empty space (a grid of scale 1e7 whose corners are
+0), a path makes :math:`\bar\mu` times the empty length in null collisions: 1e7 x 0.3 for ``absorb.xml`` at
+scale 1e7, each a lookup of the grid, and the image's kernel runs for hours without returning to Python.
+Shadow rays of a scattering medium cross it too (ratio tracking): the camera ray's count is then a lower
+bound.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from rcq.analysis.offsets import _sigma_world, pixel_rays
+
+#: the most steps along a ray (half a voxel each where the grid is small enough)
+MAX_STEPS = 1024
+
+
+def majorant(grid) -> float:
+    """The medium's majorant as volpath takes it (the largest channel): 0 for a homogeneous medium."""
+    m = grid.medium
+    if m is None or m.is_homogeneous():
+        return 0.0
+    return float(np.max(np.asarray(m.get_majorant(dr.zeros(mi.MediumInteraction3f)))))
+
+
+def box_chords(grid, o: np.ndarray, d: np.ndarray):
+    """``(t0, t1)``: where the rays ``o + t d`` (N, 3; ``d`` unit) enter and leave the grid's box (t0 >= 0;
+    t1 <= t0 where they miss it)."""
+    M = np.asarray(grid.to_local, dtype=np.float64)
+    ol = o @ M[:3, :3].T + M[:3, 3]
+    dl = d @ M[:3, :3].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = (0.0 - ol) / dl, (1.0 - ol) / dl
+    lo = np.where(dl == 0, np.where((ol >= 0) & (ol <= 1), -np.inf, np.inf), np.minimum(a, b))
+    hi = np.where(dl == 0, np.where((ol >= 0) & (ol <= 1), np.inf, -np.inf), np.maximum(a, b))
+    return np.maximum(lo.max(axis=1), 0.0), hi.min(axis=1)
+
+
+def null_collisions_along(grid, o: np.ndarray, d: np.ndarray, steps: int | None = None) -> np.ndarray:
+    """:math:`N_{null}` of the module docstring for the rays ``o + t d`` (N, 3) through ``grid``'s box."""
+    mu = majorant(grid)
+    out = np.zeros(o.shape[0])
+    if mu <= 0:
+        return out
+    t0, t1 = box_chords(grid, o, d)
+    hit = t1 > t0
+    if not hit.any():
+        return out
+    if steps is None:  # half a voxel a step along the box's longest diagonal
+        steps = int(min(MAX_STEPS, max(16, np.ceil(2 * np.sqrt(3.0) * max(grid.resolution)))))
+    o, d, t0, t1 = o[hit], d[hit], t0[hit], t1[hit]
+    h = (t1 - t0) / steps
+    tau = np.zeros(o.shape[0])
+    n = np.zeros(o.shape[0])
+    for k in range(steps):
+        p = o + d * (t0 + (k + 0.5) * h)[:, None]
+        s = np.minimum(_sigma_world(grid, p), mu)
+        sh = s * h
+        with np.errstate(divide="ignore", invalid="ignore"):
+            seg = np.where(sh > 1e-12, -np.expm1(-sh) / np.where(s > 0, s, 1.0), h)
+        n += (mu - s) * np.exp(-tau) * seg
+        tau += sh
+    out[hit] = n
+    return out
+
+
+def expected_null_collisions(scene, grids) -> np.ndarray:
+    """:math:`N_{null}` per pixel (H, W), summed over the volumes, along each pixel centre's camera ray."""
+    o, d, (H, W) = pixel_rays(scene)
+    o, d = (np.array(a) for a in np.broadcast_arrays(o, d))  # one origin (perspective) or one d (ortho)
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    total = np.zeros(o.shape[0])
+    for g in grids:
+        total += null_collisions_along(g, o, d)
+    return total.reshape(H, W)

@@ -1,0 +1,133 @@
+"""Review 73: ``rcq compare`` and its volpath check on dense media, thin media, clipped cameras and scenes
+written the way Mitsuba's own documentation writes them."""
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import rcq.scenes
+
+T = mi.ScalarTransform4f
+
+
+def _absorb(tmp_path, **defines):
+    """The bundled absorb.xml copied into tmp_path (its grid by absolute path)."""
+    with open(rcq.scenes.path("absorb.xml"), encoding="utf-8") as fh:
+        text = fh.read()
+    data = os.path.join(os.path.dirname(rcq.scenes.path("absorb.xml")), "data", "absorb.vol")
+    path = tmp_path / "absorb.xml"
+    path.write_text(text.replace("data/absorb.vol", data), encoding="utf-8")
+    return str(path)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 1. a dense medium: volpath's null collisions, and a signal inside its kernel
+
+
+def test_compare_refuses_a_medium_whose_volpath_paths_make_millions_of_null_collisions(tmp_path):
+    """A user compares absorb.xml with its medium's scale at 1e7 (a scan in metres whose attenuation is per
+    millimetre): ``rcq compare absorb.xml -D scale=1e7 --quick --res 8``. Before: volpath's delta tracking makes
+    a tentative collision every 1e-7 units where the grid is thin (majorant 1e7, the grid's corners near 0), the
+    first render ran 120 s at 8x8 (hours at compare's default 48x48, 8.7e10 null collisions expected) and a
+    SIGTERM at 40 s was acted on 80 s later. Now it is refused in about a second, before anything is rendered or
+    written, saying the expected count a path (1e4; the bundled scene at its scale 6: 6.5), the majorant and what
+    to do; at scale 1e3 (260 a path) it runs, with a NOTE that volpath will be slow."""
+    scene = _absorb(tmp_path)
+    out = tmp_path / "out"
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "rcq", "compare", scene, "-o", str(out), "-D", "scale=1e7",
+                           "--quick", "--res", "8"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    took = time.monotonic() - t0
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+    err = proc.stderr
+    assert "null collisions a path" in err and "majorant 1e+07" in err, err
+    assert "scale" in err and "raycast alone" in err and "the limit is 1000" in err, err
+    assert not out.exists(), os.listdir(out)
+    assert took < 45, took
+
+
+def test_null_collisions_expected_on_a_constant_grid_with_one_hot_voxel():
+    """The estimate compare's refusal rests on, against its closed form. An 8^3 grid of 0.5 (scale 4) with one
+    voxel of 100 in a corner: volpath's majorant is 4 x 100 = 400 (``get_majorant``: scale x the grid's largest
+    value), while a ray down the box's axis through its middle sees sigma_t = 4 x 0.5 = 2 exactly (trilinear
+    interpolation reaches the hot voxel's neighbours only). Delta tracking there makes null collisions at rate
+    400 - 2 while the ray survives, e^{-2t}: N = (400 - 2) (1 - e^{-2 L}) / 2 over the chord L = 2 of the box on
+    [-1, 1]^3 = 199 (1 - e^{-4}) = 195.36. A grid of one value has none (its majorant is its sigma_t), nor a
+    homogeneous medium however dense (scale 1e7: volpath samples it analytically)."""
+    from rcq.analysis.collisions import expected_null_collisions, majorant
+
+    def scene(grid, medium=None):
+        medium = medium or {"type": "heterogeneous", "scale": 4.0, "albedo": 0.0,
+                            "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(grid), "accel": False,
+                                        "to_world": T().translate([-1, -1, -1]).scale(2)}}
+        return mi.load_dict({
+            "type": "scene", "integrator": {"type": "raycast"},
+            "sensor": {"type": "orthographic", "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0],
+                                                                       up=[0, 1, 0]).scale([0.05, 0.05, 1]),
+                       "film": {"type": "hdrfilm", "width": 2, "height": 2, "rfilter": {"type": "box"}}},
+            "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium}})
+
+    grid = np.full((8, 8, 8, 1), 0.5, np.float32)
+    grid[0, 0, 0, 0] = 100.0
+    sc = scene(grid)
+    grids = mi.load_dict({"type": "raycast"}).renderer.grids(sc)
+    assert majorant(grids[0]) == pytest.approx(400.0)
+    n = expected_null_collisions(sc, grids)
+    expected = (400.0 - 2.0) * (1.0 - math.exp(-2.0 * 2.0)) / 2.0
+    np.testing.assert_allclose(n, expected, rtol=1e-4)
+    flat = scene(np.full((8, 8, 8, 1), 0.5, np.float32))
+    assert np.abs(expected_null_collisions(flat, mi.load_dict({"type": "raycast"}).renderer.grids(flat))).max() \
+        < 1e-9
+    dense = scene(None, {"type": "homogeneous", "sigma_t": 1.0, "scale": 1e7, "albedo": 0.0})
+    assert expected_null_collisions(dense, mi.load_dict({"type": "raycast"}).renderer.grids(dense)).max() == 0.0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_inside_a_volpath_kernel_stops_the_command(tmp_path, sig):
+    """A user renders a dense medium with volpath (``rcq render absorb.xml -D integrator=volpath -D scale=1e7
+    -D res=32 --spp 64``: 1e4 null collisions a path, one kernel of many minutes) and stops it: ``timeout``'s
+    SIGTERM, or Ctrl-C. Before: Python acts on a signal only between bytecodes and Dr.Jit runs its kernel to the
+    end, so the process went on (80 s and more; at compare's sizes hours), stoppable by SIGKILL alone. Now a
+    watching thread sees the signal (Python's wakeup fd) and, where the same render is still running
+    ``RCQ_STOP_GRACE_S`` seconds later (1 here, 3 by default), removes rcq's temporaries, says ``rcq:
+    terminated`` (``interrupted``) and exits 143 (130) within about a second."""
+    scene = _absorb(tmp_path)
+    # a line on stderr where the render starts (check_scene is render()'s last step before mi.render)
+    code = ("import sys, rcq.io.scene as s; c = s.check_scene; "
+            "s.check_scene = lambda *a, **k: (c(*a, **k), print('RENDERING', file=sys.stderr, flush=True))[0]; "
+            "from rcq.cli import main; sys.exit(main(sys.argv[1:]))")
+    env = dict(os.environ, RCQ_STOP_GRACE_S="1")
+    proc = subprocess.Popen([sys.executable, "-c", code, "render", scene, "-o", str(tmp_path / "vp.exr"),
+                             "-D", "integrator=volpath", "-D", "scale=1e7", "-D", "res=32", "--spp", "64"],
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path, env=env)
+    try:
+        line = proc.stderr.readline()
+        while line and "RENDERING" not in line:
+            line = proc.stderr.readline()
+        assert "RENDERING" in line, proc.stderr.read()
+        time.sleep(1.0)  # inside the kernel
+        assert proc.poll() is None
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        try:
+            err = proc.communicate(timeout=20)[1]
+        except subprocess.TimeoutExpired:
+            pytest.fail("the render went on 20 s after the signal")
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    word, code_ = ("terminated", 143) if sig == signal.SIGTERM else ("interrupted", 130)
+    assert proc.returncode == code_, (proc.returncode, err)
+    assert f"rcq: {word}: the render under way did not stop within 1 s" in err, err
+    assert took < 10, took
+    assert not [n for n in os.listdir(tmp_path) if n.startswith(".rcq-")], os.listdir(tmp_path)
+    assert not (tmp_path / "vp.exr").exists()
