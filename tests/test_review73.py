@@ -131,3 +131,64 @@ def test_a_signal_inside_a_volpath_kernel_stops_the_command(tmp_path, sig):
     assert took < 10, took
     assert not [n for n in os.listdir(tmp_path) if n.startswith(".rcq-")], os.listdir(tmp_path)
     assert not (tmp_path / "vp.exr").exists()
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 2. the offsets' check on a nearly transparent medium
+
+
+def _data(n=24, seed=4):
+    """tests/test_volpath_offsets.py's grid."""
+    rng = np.random.default_rng(seed)
+    z, y, x = np.meshgrid(*(np.linspace(0, 1, n),) * 3, indexing="ij")
+    v = 0.6 + 0.4 * np.sin(5 * x + 3 * y) * np.cos(4 * z) + 0.1 * rng.uniform(size=(n, n, n))
+    return np.clip(v, 0.05, None).astype(np.float32)
+
+
+def _small_cube(integrator, thin):
+    """tests/test_volpath_offsets.py's oblique orthographic view of a 24^3 grid in a cube of half-size 0.01 (a
+    1 cm scene, where volpath's ray offsets show), its sigma_t times ``thin``, under a white sky, 16x16."""
+    S = 0.01
+    look = T().look_at(origin=[2.2 * S, 1.7 * S, 2.9 * S], target=[0, 0, 0], up=[0, 0, 1])
+    return mi.load_dict({
+        "type": "scene", "integrator": integrator,
+        "sensor": {"type": "orthographic", "to_world": look @ T().scale([0.9 * S, 0.9 * S, 1]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 1}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+        "cube": {"type": "cube", "to_world": T().scale(S), "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": thin / S,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data()[..., None]),
+                                          "to_world": T().scale(S).translate([-1, -1, -1]).scale(2)}}}})
+
+
+def test_the_offsets_check_does_not_warn_of_a_bias_below_one_samples_step_in_a_thin_medium():
+    """``rcq compare`` on a 1 cm cube whose medium is nearly transparent (sigma_t x 1e-6; optical depth about
+    1e-6), at --quick's batches (volpath 6 x 64 spp, raycast 4 x 32; floor one sample's step, 1/384). volpath's
+    offsets predict an image-mean bias of -2.1e-9, and the test's image mean cannot see anything below its floor
+    of one sample's step, sqrt(mean f^2) / N = (1/384) / 256 = 1.0e-5 (review 60's floor). Before: the offsets'
+    standard error had no floor; volpath's batches showed no collision (no spread), so it was raycast's pixel
+    jitter alone, 1.8e-9, and compare said "WARNING: ... volpath's offsets ... a disagreement may be volpath's"
+    at 1.14 standard errors. Now its standard error has the test's floor (1.02e-5): z 2e-4, no warning; the
+    medium at full density (optical depth about 1) is unchanged (se 1.87e-3 before and after, z 0.36)."""
+    from rcq.analysis import offsets
+    from rcq.analysis.batches import render_batches
+    from rcq.analysis.stats import agreement
+
+    floor = 1.0 / 384
+    checks = {}
+    for thin in (1e-6, 1.0):
+        s = _small_cube({"type": "volpath", "max_depth": -1}, thin)
+        grids = mi.load_dict({"type": "raycast"}).renderer.grids(s)
+        vp = render_batches(s, s.integrator(), batches=6, spp=64, seed0=10_000)
+        r = _small_cube({"type": "raycast", "samples_per_voxel": 16.0, "termination": 0.0}, thin)
+        rc = render_batches(r, r.integrator(), batches=4, spp=32, seed0=0)
+        checks[thin] = offsets.offset_check(s, grids, rc, vp, floor)
+        if thin < 1:
+            assert agreement(rc, vp, floor=floor)[0].passed
+            assert abs(checks[thin]["predicted_mean"]) < 1e-8  # far below the test's floor of 1.0e-5
+    assert checks[1e-6]["se_mean"] >= (1.0 / 384) / 256, checks
+    assert not checks[1e-6]["warn"] and checks[1e-6]["z_mean"] < 0.01, checks
+    assert not offsets.describe(checks[1e-6]).startswith("WARNING")
+    # a medium of normal density: the volpath noise dominates, the floor changes nothing measurable
+    assert 1e-3 < checks[1.0]["se_mean"] < 4e-3 and 0.1 < checks[1.0]["z_mean"] < 1.0, checks[1.0]

@@ -59,6 +59,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.analysis.stats import image_mean_floor
 from rcq.volume.grid import Grid, trilinear_ref
 
 #: ``math::RayEpsilon<float>``: ``dr::Epsilon<float> * 1500`` (``include/mitsuba/core/math.h``)
@@ -174,7 +175,8 @@ def offset_check(scene, grid, rc: np.ndarray, vp: np.ndarray, floor: float = 0.0
     ``rc``, ``vp``: the batch stacks (B, H, W, C) of the agreement test. The
     test resolves a per-pixel shift of about one standard error
     :math:`\\sqrt{s_{rc}^2/B_{rc} + s_{vp}^2/B_{vp} + floor^2}` (its t statistic) and
-    an image-mean shift of about one standard error of the image mean; ``warn``
+    an image-mean shift of about one standard error of the image mean (with the test's floor of one sample's
+    step in it, :func:`rcq.analysis.stats.image_mean_floor`); ``warn``
     is set where the predicted bias reaches either, so that a failure (or a
     pass) there may be volpath's offsets rather than raycast.
     """
@@ -185,7 +187,15 @@ def offset_check(scene, grid, rc: np.ndarray, vp: np.ndarray, floor: float = 0.0
     pred = predicted_offset_bias(scene, grid, a.mean(axis=0))
     se_pixel = np.sqrt(a.var(axis=0, ddof=1) / a.shape[0] + b.var(axis=0, ddof=1) / b.shape[0] + floor**2)
     ma, mb = a.reshape(a.shape[0], -1).mean(axis=1), b.reshape(b.shape[0], -1).mean(axis=1)
-    se_mean = float(np.sqrt(ma.var(ddof=1) / ma.size + mb.var(ddof=1) / mb.size))
+    # the image mean's floor, as the test's (:func:`rcq.analysis.stats.image_mean_floor`, over the pixels it
+    # tests: all but those both sides render the same in every batch). Without it a nearly transparent medium
+    # (volpath's batches without a collision: no spread) left the raycast's pixel jitter alone: a 1 cm cube at
+    # sigma_t x 1e-6 (tests/test_volpath_offsets.py's oblique view) warned at 1.14 standard errors (se_mean
+    # 1.8e-9) of a bias of 2.1e-9, which the test, whose floor there is 1.0e-5, cannot see; and where both
+    # sides had no spread at all (se_mean 0) z_mean was 0, so no bias could warn (review73)
+    equal = (np.ptp(a, axis=0) == 0) & (np.ptp(b, axis=0) == 0) & (np.abs(a.mean(axis=0) - b.mean(axis=0)) <= 1e-6)
+    f_mean = image_mean_floor(floor, ~equal)
+    se_mean = float(np.sqrt(ma.var(ddof=1) / ma.size + mb.var(ddof=1) / mb.size + f_mean**2))
     with np.errstate(divide="ignore", invalid="ignore"):
         z_pixel = np.where(se_pixel > 0, np.abs(pred) / se_pixel, 0.0)
     z_mean = abs(float(pred.mean())) / se_mean if se_mean > 0 else 0.0
