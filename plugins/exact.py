@@ -130,6 +130,9 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
             M = grids[0].to_local
             _, t_near, _ = unit_box_interval_ref(o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T)
             maxt = np.where((t_near > 0.0) & (t_near < maxt), np.inf, maxt)
+            if len(scene.shapes()) > 1:  # a surface before maxt (an undrawn shape) lifts it, as in volpath
+                lifted = np.array(scene.ray_intersect(ray, active).is_valid(), dtype=bool).ravel()
+                maxt = np.where(np.broadcast_to(lifted, maxt.shape), np.inf, maxt)
             tau = optical_depth_exact(grids[0], o, d, maxt)
             if medium is None or medium.ptr != grids[0].medium.ptr:
                 # volpath's rays from a sensor outside every medium leave the cube without entering it

@@ -49,6 +49,7 @@ from rcq.march.adjoint_tf import (
 from rcq.march.extent import (
     camera_outside_medium_message,
     escapes_to_zero,
+    first_segment_maxt,
     media_pieces,
     medium_intervals,
     point_inside_shape,
@@ -1113,7 +1114,10 @@ class VolumeRenderer:
         # the box test: a camera inside the box whose sensor does not name the medium starts outside it, as
         # volpath's rays do (they leave the cube into its exterior); it sees none of the medium
         outside = self._box_path and not (sensor_medium is not None and sensor_medium.ptr == plan.grid.medium.ptr)
-        C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
+        maxt = ray.maxt
+        if self._box_path and len(scene.shapes()) > 1:  # a surface before maxt lifts it, as in volpath
+            maxt = first_segment_maxt(scene, ray, active)
+        C, T, steps = march(plan, ray.o, ray.d, maxt, active, background=bg, jitter=jitter,
                             intervals=intervals, replay=replay, keep=keep, outside=outside)
         return C, T, L_env, steps
 

@@ -192,3 +192,68 @@ def test_the_offsets_check_does_not_warn_of_a_bias_below_one_samples_step_in_a_t
     assert not offsets.describe(checks[1e-6]).startswith("WARNING")
     # a medium of normal density: the volpath noise dominates, the floor changes nothing measurable
     assert 1e-3 < checks[1.0]["se_mean"] < 4e-3 and 0.1 < checks[1.0]["z_mean"] < 1.0, checks[1.0]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 3. far_clip and a shape in front of the box
+
+
+def _blob8(n=8):
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1.0) - 0.5
+    return (0.3 + np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08)).astype(np.float32)[..., None]
+
+
+def _clipped(integrator, sphere):
+    """A gridvolume in its cube on [-1, 1]^3 (the box test's path: one medium, its shape the grid's box) seen
+    from z = 4 (fov 30, 12x12) with far_clip 2.5, before the box (entry at 3); ``sphere``: a sphere of radius
+    0.5 at z = 1.8 (front at 1.9, within the clip) with a null BSDF, ``"invisible"`` (no medium) or
+    ``"medium"`` (the interface of another, nearly empty, homogeneous medium)."""
+    d = {"type": "scene", "integrator": integrator,
+         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                  "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": 2.0,
+                               "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_blob8()), "accel": False,
+                                           "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+         "sensor": {"type": "perspective", "fov": 30, "far_clip": 2.5,
+                    "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}}}}
+    if sphere:
+        d["sphere"] = {"type": "sphere", "center": [0, 0, 1.8], "radius": 0.5, "bsdf": {"type": "null"}}
+        if sphere == "medium":
+            d["sphere"]["interior"] = {"type": "homogeneous", "albedo": 0.0,
+                                       "sigma_t": {"type": "rgb", "value": 1e-4}}
+    return mi.load_dict(d)
+
+
+@pytest.mark.parametrize("sphere", ["invisible", "medium", None])
+def test_a_surface_before_far_clip_lifts_it_on_the_box_path_as_in_volpath(sphere):
+    """A user's gridvolume cube with a sensor far_clip of 2.5, short of the box (entry at 3), and a null-BSDF
+    sphere in front of it within the clip. volpath ends the camera ray's first segment at the sphere and spawns
+    a ray without maxt there, so the pixels seen through the sphere show the medium (the centre's 4x4 pixels:
+    0.094 at 1024 spp), the others the sky (1.0). Before: raycast's and rcq_exact's box test applied far_clip to
+    the box itself (entered = t_near < maxt) and showed the sky, 1.0, through an invisible sphere (a sphere of
+    another medium took the walk through every surface, and agreed). Now a surface before maxt lifts it there:
+    0.0941 for raycast and rcq_exact, within volpath's standard error (0.0023 over the 16 pixels); without the
+    sphere every method shows the sky (maxt still ends a ray that meets nothing before it)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # raycast draws media only (the invisible sphere is no medium's)
+        vp = np.array(mi.render(_clipped({"type": "volpath", "max_depth": -1}, sphere), spp=1024, seed=1))[..., 0]
+        rc = np.array(mi.render(_clipped({"type": "raycast", "samples_per_voxel": 8.0}, sphere), spp=16,
+                                seed=1))[..., 0]
+        ex = np.array(mi.render(_clipped({"type": "rcq_exact"}, sphere), spp=16, seed=1))[..., 0]
+    c = slice(4, 8)
+    if sphere is None:
+        np.testing.assert_array_equal(vp, 1.0)
+        np.testing.assert_allclose(rc, 1.0, atol=1e-6)
+        np.testing.assert_allclose(ex, 1.0, atol=1e-6)
+        return
+    centre = vp[c, c]
+    se = math.sqrt(centre.mean() * (1 - centre.mean()) / 1024 / centre.size)  # one sample: 0 or the sky's 1
+    assert centre.mean() < 0.2  # volpath sees the medium through the sphere
+    for img in (rc, ex):
+        assert abs(img[c, c].mean() - centre.mean()) < 5 * se, (img[c, c].mean(), centre.mean(), se)
+        assert abs(img.mean() - vp.mean()) < 0.01, (img.mean(), vp.mean())
+    for img in (vp, rc, ex):  # the corners miss the sphere (13 degrees across, the corners 20 degrees out)
+        np.testing.assert_allclose(img[[0, 0, -1, -1], [0, -1, 0, -1]], 1.0, atol=1e-6)  # clipped: the sky

@@ -97,6 +97,18 @@ def _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max: int):
     return t_in, t_out, count
 
 
+def first_segment_maxt(scene, ray, active):
+    """The camera rays' clip as volpath applies it on the box test's path (one medium in its grid's box): the
+    rays' ``maxt`` (a sensor's ``far_clip``) ends their first segment only, so where a ray meets any surface
+    before it (an undrawn shape: a null-BSDF shape of no medium, a floor) the rest of the ray, spawned there,
+    has none: ``inf`` there, ``ray.maxt`` elsewhere. (The box test applied maxt to the box itself: a
+    null-BSDF sphere at 1.9 in front of a box at 3 under a far_clip of 2.5 showed the sky through the sphere,
+    1.0, where volpath shows the medium, 0.094: review73.) A scene whose only shape is the box needs none of
+    this: the caller traces it where the scene has other shapes."""
+    si = scene.ray_intersect(ray, active)
+    return dr.select(si.is_valid(), dr.inf, ray.maxt)
+
+
 def medium_box(medium, shapes, ray):
     """``(t_in, t_out)`` of the medium's box along ``ray``: ``Medium::intersect_aabb``, except for a
     homogeneous medium, whose box Mitsuba leaves unbounded (it is wherever its shapes are): there the
