@@ -257,3 +257,95 @@ def test_a_surface_before_far_clip_lifts_it_on_the_box_path_as_in_volpath(sphere
         assert abs(img.mean() - vp.mean()) < 0.01, (img.mean(), vp.mean())
     for img in (vp, rc, ex):  # the corners miss the sphere (13 degrees across, the corners 20 degrees out)
         np.testing.assert_allclose(img[[0, 0, -1, -1], [0, -1, 0, -1]], 1.0, atol=1e-6)  # clipped: the sky
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 4. scenes written the way Mitsuba's documentation writes them
+
+_DOC_SCENE = """<scene version="3.0.0">
+    <integrator type="volpath"/>
+    <sensor type="perspective">
+        <float name="fov" value="40"/>
+        <transform name="to_world"><lookat origin="1, 1.5, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="16"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="48"/><integer name="height" value="48"/>
+            <rfilter type="gaussian"/></film>
+    </sensor>
+    <emitter type="directional"><vector name="direction" value="0.3,-1,-0.2"/><rgb name="irradiance" value="2"/>
+    </emitter>
+    <shape type="cube">
+        <transform name="to_world"><scale value="0.8, 0.6, 0.7"/><rotate y="1" angle="30"/></transform>
+        <bsdf type="null"/>
+        <medium type="heterogeneous" name="interior">
+            ALBEDO
+            <float name="scale" value="4"/>
+            <volume type="gridvolume" name="sigma_t">
+                <string name="filename" value="blob.vol"/>
+                <transform name="to_world">
+                    <scale value="2"/><translate value="-1, -1, -1"/>
+                    <scale value="0.8, 0.6, 0.7"/><rotate y="1" angle="30"/>
+                </transform>
+            </volume>
+        </medium>
+    </shape>
+    FLOOR
+</scene>
+"""
+_FLOOR = ('<shape type="rectangle"><transform name="to_world"><scale value="4"/><rotate x="1" angle="90"/>'
+          '<translate value="0, -1.2, 0"/></transform><bsdf type="diffuse"/></shape>')
+
+
+def _doc_scene(tmp_path, albedo, floor=False, name="doc.xml"):
+    """A rotated, scaled cube holding a 16^3 blob (scale 4) under a sun, Mitsuba's default gaussian filter;
+    ``albedo``: a float, or ``"grid"`` (a gridvolume of its own ramping 0.3 to 0.9 along x, at Mitsuba's
+    default placement, the unit cube, as the documentation's examples leave it)."""
+    n = 16
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1.0) - 0.5
+    mi.VolumeGrid(np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.06).astype(np.float32)[..., None]).write(
+        str(tmp_path / "blob.vol"))
+    mi.VolumeGrid((0.3 + 0.6 * (x + 0.5)).astype(np.float32)[..., None]).write(str(tmp_path / "albedo.vol"))
+    text = _DOC_SCENE.replace("ALBEDO", '<volume type="gridvolume" name="albedo"><string name="filename" '
+                              'value="albedo.vol"/></volume>' if albedo == "grid"
+                              else f'<float name="albedo" value="{albedo}"/>')
+    path = tmp_path / name
+    path.write_text(text.replace("FLOOR", _FLOOR if floor else ""), encoding="utf-8")
+    return str(path)
+
+
+def test_compare_floors_and_shadows_take_an_albedo_grids_largest_value(tmp_path):
+    """A user's medium whose ``albedo`` is a gridvolume texture (0.3 to 0.9; raycast scatters by it as volpath
+    does since review 65), in a rotated, scaled cube under a sun: ``rcq compare doc.xml --quick --res 16``.
+    Before: compare's per-pixel floor (one volpath sample's largest step) and its check for shapes shadowing the
+    medium read ``grid.albedo``, None for an albedo grid, as 0: the floor was 1e-6 in every pixel (against
+    0.9 x (1/4pi) x 2 / 384 = 3.7e-4 for a constant albedo of 0.9, the grid's largest), pixels whose volpath
+    batches happened to agree closely got huge t, and compare said ``FAIL: raycast and volpath disagree``
+    (max|t| 23.5, p(sum t^2) 0) of a raycast that agrees; and a floor under the medium, lit from above, was not
+    seen to shadow it (a sun from below: compare went on to render where the floor blocks the light volpath
+    scatters). Now both read ``albedo_max``: the floor is the constant albedo 0.9's to the bit, the compare
+    agrees (max|t| 2.6), and the floor's shadow is found as for a constant albedo (compare refuses it)."""
+    from rcq.analysis.compare import run_compare, sample_bound_image, undrawn_shadows
+    from rcq.io.scene import load_scene_with
+
+    grid_path = _doc_scene(tmp_path, "grid")
+    flat_path = _doc_scene(tmp_path, 0.9, name="flat.xml")
+    floors = []
+    for p in (grid_path, flat_path):
+        sc = load_scene_with(p, {}, size=16)
+        floors.append(sample_bound_image(sc, mi.load_dict({"type": "raycast"}).renderer.grids(sc)))
+    assert floors[1].min() > 0.1  # the sun's scattering bound, 0.9 x (1/4pi) x 2 = 0.143
+    np.testing.assert_array_equal(floors[0], floors[1])
+    said = []
+    r = run_compare(grid_path, str(tmp_path / "out"), res=16, quick=True, progress=said.append)
+    assert r["agreement"]["passed"], r["agreement"]
+    # a floor under the cube and the sun below it (light going up): the floor blocks the light volpath
+    # scatters, for the grid's albedo as for a constant one (before: the grid's medium had no points to test)
+    shadows = []
+    for albedo in ("grid", 0.9):
+        path = _doc_scene(tmp_path, albedo, floor=True, name=f"floor-{albedo}.xml")
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read().replace('value="0.3,-1,-0.2"', 'value="0.3,1,-0.2"')
+        with open(path, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        lit = load_scene_with(path, {}, size=16)
+        shadows.append(undrawn_shadows(lit, mi.load_dict({"type": "raycast"}).renderer.grids(lit)))
+    assert shadows == [True, True], shadows

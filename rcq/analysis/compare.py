@@ -131,7 +131,7 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
     lights = scene_lights(scene, "scattering")
     W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
     bound = np.full((H, W), environment_bound(scene), np.float64)
-    if not any(g.albedo for g in grids):
+    if not any(g.albedo_max for g in grids):
         return np.maximum(bound, 1e-6)
     if sub is None:  # 4 x 4 probe rays a pixel, fewer for large films: at most about 2^20 rays (25 MB an array)
         sub = max(1, min(4, int(math.sqrt(2**20 / max(W * H, 1)))))
@@ -155,7 +155,7 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
 
     do, dd = spread(o), spread(d)
     for g in grids:
-        if not g.albedo:
+        if not g.albedo_max:
             continue
         gg = abs(g.phase_g or 0.0)
         p_max = (1 + gg) / (4 * math.pi * (1 - gg) ** 2)
@@ -174,7 +174,7 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
             r = np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi)))
             E += max(light.color) / np.maximum(r, 1e-2) ** 2
         E = E.reshape(H, sub, W, sub).max(axis=(1, 3))
-        bound = np.maximum(bound, environment_bound(scene) + g.albedo * p_max * E)
+        bound = np.maximum(bound, environment_bound(scene) + g.albedo_max * p_max * E)
     return np.maximum(bound, 1e-6)
 
 
@@ -375,7 +375,7 @@ def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
     u = (np.arange(n) + 0.5) / n
     pts = []
     for g in grids:
-        if g.albedo:
+        if g.albedo_max:
             cube = np.array([[x, y, z, 1.0] for x in u for y in u for z in u])
             pts.append((cube @ g.to_world.T)[:, :3])
     if not pts:
