@@ -349,3 +349,26 @@ def test_compare_floors_and_shadows_take_an_albedo_grids_largest_value(tmp_path)
         lit = load_scene_with(path, {}, size=16)
         shadows.append(undrawn_shadows(lit, mi.load_dict({"type": "raycast"}).renderer.grids(lit)))
     assert shadows == [True, True], shadows
+
+
+def test_the_offsets_check_sees_the_medium_of_a_film_with_mitsubas_default_filter(tmp_path):
+    """A user's absorb.xml whose film has Mitsuba's default gaussian filter (``<rfilter type="gaussian"/>``, or
+    no rfilter at all): ``rcq compare --quick --res 16``. The agreement renders a copy of the scene with a box
+    filter, and the offsets' check traced that copy's rays against the original scene's shapes, which they never
+    meet: before, its predicted bias was exactly 0 (``+0.00e+00``) for every such film, whatever the scene's size.
+    Now it traces the copy's own shapes: the same prediction as the bundled box-filter scene's (-1.8e-5, equal to
+    float rounding: the same camera rays and the same raycast batches)."""
+    from rcq.analysis.compare import run_compare
+
+    box = _absorb(tmp_path)
+    with open(box, encoding="utf-8") as fh:
+        text = fh.read()
+    gaussian = tmp_path / "gaussian.xml"
+    gaussian.write_text(text.replace('<rfilter type="box"/>', '<rfilter type="gaussian"/>'), encoding="utf-8")
+    said = []
+    r_box = run_compare(box, str(tmp_path / "box"), res=16, quick=True, progress=said.append)
+    r_g = run_compare(str(gaussian), str(tmp_path / "g"), res=16, quick=True, progress=said.append)
+    assert r_g.get("agreement_rfilter", {}).get("agreement") == "BoxFilter", r_g.get("agreement_rfilter")
+    assert r_box["offsets"]["predicted_mean"] < -1e-6, r_box["offsets"]
+    assert r_g["offsets"]["predicted_mean"] == pytest.approx(r_box["offsets"]["predicted_mean"], rel=1e-6), \
+        (r_g["offsets"], r_box["offsets"])

@@ -814,7 +814,11 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         opts_text += f"; from the scene: {', '.join(own)}"
     progress(f"agreement raycast ({opts_text}) vs volpath (max_depth={max_depth}, {B_vp}x{spp_vp} spp): "
              f"{verdict}")
-    result["offsets"] = offset_check(agree_scene, grids, rc, vp, floor)  # every medium's offsets
+    # every medium's offsets, traced in the scene the agreement rendered with that scene's own shapes: the grids of
+    # `scene` name its shapes, which a box-filter copy's rays never meet (review73: every film with Mitsuba's
+    # default gaussian filter was predicted a bias of exactly 0, e.g. absorb.xml so at 16x16: 0 against -1.8e-5)
+    agree_grids = grids if agree_scene is scene else mi.load_dict({"type": "raycast"}).renderer.grids(agree_scene)
+    result["offsets"] = offset_check(agree_scene, agree_grids, rc, vp, floor)
     progress(describe_offsets(result["offsets"]))
     if scattering and scene.environment() is not None and probe.renderer.options.env_samples > 0:
         no_env = mi.load_dict({"type": "raycast"})
