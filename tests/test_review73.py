@@ -372,3 +372,34 @@ def test_the_offsets_check_sees_the_medium_of_a_film_with_mitsubas_default_filte
     assert r_box["offsets"]["predicted_mean"] < -1e-6, r_box["offsets"]
     assert r_g["offsets"]["predicted_mean"] == pytest.approx(r_box["offsets"]["predicted_mean"], rel=1e-6), \
         (r_g["offsets"], r_box["offsets"])
+
+
+def test_compare_walks_through_a_null_bsdf_shape_of_no_medium_as_volpath_does(tmp_path):
+    """A user's absorb.xml made to scatter (albedo 0.5, under its sky) with a null-BSDF sphere of no medium in
+    front of the cube (radius 0.4 at (0.25, 0.3, 1.9): a helper shape, a medium taken out of it): ``rcq compare
+    --quick --res 16``. volpath neither draws it nor stops at it (its null BSDF passes the camera ray and shadow
+    rays on), nor does raycast. Before: it counted as a shape raycast does not draw ("volpath draws it"), which
+    in a scattering medium under an environment blocks light, and compare refused the scene ("the two render
+    different scenes"). Now it is invisible to both: no warning names it, compare tests every medium pixel and
+    agrees."""
+    import warnings
+
+    from rcq.analysis.compare import run_compare
+    from rcq.io.scene import load_scene_with
+    from rcq.volume.grid import undrawn_shapes
+
+    with open(_absorb(tmp_path), encoding="utf-8") as fh:
+        text = fh.read()
+    text = text.replace('<float name="albedo" value="0"/>', '<float name="albedo" value="0.5"/>')
+    ghost = ('<shape type="sphere" id="ghost"><point name="center" x="0.25" y="0.3" z="1.9"/>'
+             '<float name="radius" value="0.4"/><bsdf type="null"/></shape>')
+    path = tmp_path / "ghost.xml"
+    path.write_text(text.replace("</scene>", ghost + "\n</scene>"), encoding="utf-8")
+    assert undrawn_shapes(load_scene_with(str(path), {}, size=16)) == []
+    said = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=said.append)
+    assert not [str(w.message) for w in caught if "ghost" in str(w.message)]
+    assert "undrawn_shapes" not in r and r["agreement"]["passed"], r["agreement"]
+    assert r["agreement"]["pixels"] >= r["medium_pixels"]["pixels"] - 8, (r["agreement"], r["medium_pixels"])

@@ -244,19 +244,37 @@ def medium_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> np
             if m is not None and m.ptr not in [x.ptr for x in media]:
                 media.append(m)
     table = transition_table(scene, media)
+    passes = _through(scene)
     current = mi.Int32(0 if sensor_medium is not None else -1)
     live, hit = mi.Bool(True), current >= 0
     for _ in range(max_hits):
         if not dr.any(live):
             break
         si = scene.ray_intersect(ray, live)
-        live = live & si.is_valid() & si.shape.is_medium_transition()
+        live = live & si.is_valid() & passes(si)
         current = dr.select(live, next_medium(table, si, ray.d, current), current)
         hit |= live & (current >= 0)
         ray = si.spawn_ray(ray.d)
         dr.eval(ray, live, current, hit)  # one kernel a crossing, the same each time (compiled once)
     # a sensor whose ray does not depend on the position (a radiancemeter: one fixed ray) gives width 1
     return np.broadcast_to(np.array(hit, bool), (H * sub * W * sub,)).reshape(H, sub, W, sub).any(axis=(1, 3))
+
+
+def _through(scene):
+    """``passes(si)``: whether a walk goes on through the hit ``si`` as volpath does: a medium-transition
+    surface, or a null-BSDF shape of no medium (:func:`rcq.volume.grid.invisible_shape`, which volpath neither
+    draws nor stops at; before review73 compare's walks stopped there, as at a floor)."""
+    from rcq.volume.grid import invisible_shape
+
+    ghosts = [mi.ShapePtr(sh) for sh in scene.shapes() if invisible_shape(sh)]
+
+    def passes(si):
+        through = si.shape.is_medium_transition()
+        for ptr in ghosts:
+            through |= si.shape == ptr
+        return through
+
+    return passes
 
 
 def _camera_rays(scene, sub: int | None = None):
@@ -313,13 +331,14 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
     table = transition_table(scene, media)
     start = ptrs.index(sensor.get_medium().ptr) if sensor.get_medium() is not None else -1
     current = mi.Int32(start)
+    passes = _through(scene)
     live, escaped = mi.Bool(True), mi.Bool(False)
     for _ in range(max_hits):
         if not dr.any(live):
             break
         si = scene.ray_intersect(ray, live)
         escaped |= live & ~si.is_valid() & (current >= 0)
-        live = live & si.is_valid() & si.shape.is_medium_transition()
+        live = live & si.is_valid() & passes(si)
         current = dr.select(live, next_medium(table, si, ray.d, current), current)
         ray = si.spawn_ray(ray.d)
         dr.eval(ray, live, current, escaped)
@@ -344,17 +363,18 @@ def undrawn_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> t
     environment through it: the two render different images in those pixels, because of the scene."""
     ray, W, H, sub = _camera_rays(scene, sub)
     live, met = mi.Bool(True), mi.Bool(False)
+    passes = _through(scene)
     shapes = [sh for sh in scene.shapes() if not sh.is_medium_transition()]
     which = mi.Int32(-1)
     for _ in range(max_hits):
         if not dr.any(live):
             break
         si = scene.ray_intersect(ray, live)
-        other = live & si.is_valid() & ~si.shape.is_medium_transition()
+        other = live & si.is_valid() & ~passes(si)
         met |= other
         for i, sh in enumerate(shapes):
             which = dr.select(other & (si.shape == mi.ShapePtr(sh)), i, which)
-        live &= si.is_valid() & si.shape.is_medium_transition()
+        live &= si.is_valid() & passes(si)
         ray = si.spawn_ray(ray.d)
         dr.eval(ray, live, met, which)
     seen = sorted({int(i) for i in np.unique(np.array(which)) if i >= 0})
@@ -381,6 +401,7 @@ def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
     if not pts:
         return False
     p = np.concatenate(pts)
+    passes = _through(scene)
     for light in scene_lights(scene, "scattering"):
         if light.kind == "directional":
             d = np.broadcast_to(-np.array(light.vector, np.float64), p.shape)
@@ -397,8 +418,8 @@ def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
             if not dr.any(live):
                 break
             si = scene.ray_intersect(ray, live)
-            blocked |= live & si.is_valid() & ~si.shape.is_medium_transition()
-            live &= si.is_valid() & si.shape.is_medium_transition()
+            blocked |= live & si.is_valid() & ~passes(si)
+            live &= si.is_valid() & passes(si)
             t_left = ray.maxt - si.t
             ray = si.spawn_ray(ray.d)
             ray.maxt = dr.maximum(t_left, 0.0)

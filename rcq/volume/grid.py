@@ -268,12 +268,25 @@ def check_unseen_media(scene, grids) -> None:
                 "or an exterior may name); put it inside a shape or remove the reference")
 
 
+def invisible_shape(sh) -> bool:
+    """Whether ``sh`` is no medium's boundary and invisible to volpath as well: a ``null`` BSDF and no area
+    emitter. volpath passes through it (its null BSDF's sample; shadow rays take its null transmission, 1) and
+    keeps the medium it is in; rcq walks through it too."""
+    if sh.is_medium_transition() or sh.emitter() is not None:
+        return False
+    bsdf = sh.bsdf()
+    return bsdf is not None and bsdf.class_name() in ("Null", "NullBSDF")
+
+
 def undrawn_shapes(scene) -> list[str]:
     """The scene's shapes that rcq's integrators do not draw (volpath does): those that are no medium's
-    boundary (a floor, a mesh, an area light's emitting shape), as ``'id' (class, an area light)``."""
+    boundary (a floor, a mesh, an area light's emitting shape), as ``'id' (class, an area light)``. A
+    null-BSDF shape of no medium (:func:`invisible_shape`) is drawn by neither: not counted (review73: a
+    null-BSDF sphere in front of a medium was said "not drawn (volpath draws it)", and compare left its pixels
+    out)."""
     out = []
     for sh in scene.shapes():
-        if sh.is_medium_transition():
+        if sh.is_medium_transition() or invisible_shape(sh):
             continue
         light = ", an area light" if sh.emitter() is not None else ""
         out.append(f"{sh.id() or '(no id)'!r} ({sh.class_name()}{light})")
