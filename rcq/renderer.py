@@ -1114,11 +1114,12 @@ class VolumeRenderer:
         # the box test: a camera inside the box whose sensor does not name the medium starts outside it, as
         # volpath's rays do (they leave the cube into its exterior); it sees none of the medium
         outside = self._box_path and not (sensor_medium is not None and sensor_medium.ptr == plan.grid.medium.ptr)
-        maxt = ray.maxt
+        lift = None
         if self._box_path and len(scene.shapes()) > 1:  # a surface before maxt lifts it, as in volpath
-            maxt = first_segment_maxt(scene, ray, active)
-        C, T, steps = march(plan, ray.o, ray.d, maxt, active, background=bg, jitter=jitter,
-                            intervals=intervals, replay=replay, keep=keep, outside=outside)
+            def lift(mask):
+                return first_segment_maxt(scene, ray, mask)
+        C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
+                            intervals=intervals, replay=replay, keep=keep, outside=outside, lift=lift)
         return C, T, L_env, steps
 
     def _warn_camera_outside(self, scene, sensor_medium) -> None:

@@ -104,7 +104,7 @@ def first_segment_maxt(scene, ray, active):
     has none: ``inf`` there, ``ray.maxt`` elsewhere. (The box test applied maxt to the box itself: a
     null-BSDF sphere at 1.9 in front of a box at 3 under a far_clip of 2.5 showed the sky through the sphere,
     1.0, where volpath shows the medium, 0.094: review73.) A scene whose only shape is the box needs none of
-    this: the caller traces it where the scene has other shapes."""
+    this: the caller traces it where the scene has other shapes, for the rays ``active`` that the clip cuts."""
     si = scene.ray_intersect(ray, active)
     return dr.select(si.is_valid(), dr.inf, ray.maxt)
 

@@ -111,11 +111,13 @@ def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool
 
 
 def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, intervals=None, replay=None,
-          keep=None, outside=False):
+          keep=None, outside=False, lift=None):
     """Composite along rays ``o + t d``; returns ``(C or None, T or None, steps)``.
 
     ``maxt``: the camera rays' ``maxt`` (a sensor's ``far_clip``), which, as in volpath, ends a ray's first
-    segment only (up to the box's entry face from outside, its exit face from inside).
+    segment only (up to the box's entry face from outside, its exit face from inside). ``lift`` (with the grid's
+    box): ``lift(mask)``, the rays' maxt with the clip lifted (inf) where, among the rays of ``mask``, a surface
+    comes before it (:func:`rcq.march.extent.first_segment_maxt`); asked for the rays the clip would cut alone.
 
     Front to back, ``C`` is the composited emission (None in physical mode
     without scattering) and ``T`` the transmittance; back to front, ``C``
@@ -148,6 +150,8 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
         # at a surface have none: from a camera outside the box, whose entry face it reaches first, the whole
         # box is marched; from inside, the box is cut at maxt
         entered = (t_near > 0.0) & (t_near < maxt)
+        if lift is not None:  # the rays the clip cuts: lifted where another surface comes first (review73)
+            maxt = lift(mi.Bool(active) & hit & ~entered & (t_far > maxt))
         intervals = [(dr.maximum(t_near, 0.0), dr.select(entered, t_far, dr.minimum(t_far, maxt)))]
         active &= hit
         if outside:  # a camera inside the box that is not in its medium (volpath: it exits into the exterior)
