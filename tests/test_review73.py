@@ -403,3 +403,59 @@ def test_compare_walks_through_a_null_bsdf_shape_of_no_medium_as_volpath_does(tm
     assert not [str(w.message) for w in caught if "ghost" in str(w.message)]
     assert "undrawn_shapes" not in r and r["agreement"]["passed"], r["agreement"]
     assert r["agreement"]["pixels"] >= r["medium_pixels"]["pixels"] - 8, (r["agreement"], r["medium_pixels"])
+
+
+_SMOKE = """<scene version="3.0.0">
+    <integrator type="volpath"><integer name="max_depth" value="-1"/></integrator>
+    <sensor type="perspective">
+        <float name="fov" value="45"/>
+        <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="stratified"><integer name="sample_count" value="16"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="48"/></film>
+    </sensor>
+    <emitter type="directional"><vector name="direction" value="-0.4, -1, -0.6"/>
+        <rgb name="irradiance" value="2"/></emitter>
+    <medium type="homogeneous" id="smoke">
+        <rgb name="albedo" value="0.8, 0.8, 0.8"/>
+        <float name="sigma_t" value="1.5"/>
+        <phase type="isotropic"/>
+    </medium>
+    <shape type="sphere">
+        <float name="radius" value="1"/>
+        <bsdf type="null"/>
+        <ref name="interior" id="smoke"/>
+    </shape>
+</scene>
+"""
+
+
+def test_compare_on_a_homogeneous_smoke_sphere_says_its_rate_once_and_only_where_it_matters(tmp_path):
+    """Mitsuba's documentation's way of writing a medium: a ``homogeneous`` medium with an ``<rgb>`` grey albedo
+    in a ``sphere``, a stratified sampler and the default gaussian filter, under a sun: ``rcq compare smoke.xml
+    --quick --res 16``. compare renders the agreement at f = 64 (a one-voxel scattering medium) and its speed
+    rows sweep f from 0.5 on purpose. Before: raycast's warning "samples_per_voxel=F ... too few for its single
+    scattering; set samples_per_voxel to 16 or more" came 5 times in rcq's output (at the default f = 2 as the
+    grids loaded, then for f = 0.5, 1, 2, 4 of the rows), about no render the test looked at, and compare agreed.
+    Now none; and where the agreement itself takes a low rate (``--raycast samples_per_voxel=4``) one NOTE says
+    so."""
+    import warnings
+
+    from rcq.analysis.compare import run_compare
+
+    path = tmp_path / "smoke.xml"
+    path.write_text(_SMOKE, encoding="utf-8")
+    said = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = run_compare(str(path), str(tmp_path / "out"), res=16, quick=True, progress=said.append)
+    assert r["agreement"]["passed"], r["agreement"]
+    too_few = [str(w.message) for w in caught if "too few" in str(w.message)] + [s for s in said if "too few" in s]
+    assert too_few == [], too_few
+    said = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = run_compare(str(path), str(tmp_path / "low"), res=16, quick=True, progress=said.append,
+                        raycast_options={"samples_per_voxel": 4.0})
+    notes = [s for s in said if "too few" in s]
+    assert len(notes) == 1 and notes[0].startswith("NOTE") and "from --raycast" in notes[0], said
+    assert not [w for w in caught if "too few" in str(w.message)]

@@ -702,6 +702,12 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     own = getattr(scene.integrator(), "renderer", None)
     own = own.options.given if own is not None else {}
     probe = mi.load_dict({"type": "raycast"})
+    # raycast's warning that a scattering homogeneous medium (one voxel) takes too few samples at its f: compare
+    # sets the rates itself (the agreement at 64 there: reference_rate) and its speed rows sweep f on purpose, so
+    # the warning, said at the default f = 2 as the grids loaded and again for each low f of the rows (6 lines
+    # on a homogeneous sphere, none of them about a render the test looked at: review73), is left to the NOTE
+    # below, said where the agreement's own f is low (the scene's XML or --raycast set it)
+    warnings.filterwarnings("ignore", message=r"the homogeneous medium of .* too few for its single scattering")
     grids = probe.renderer.grids(scene)  # several volumes: the offsets' check takes them all
     # its warning that raycast draws media only (shapes it does not draw) is said once: each raycast and
     # rcq_exact of the rows below, and the box-filter copy of the scene, would say it again (4 times before)
@@ -709,6 +715,15 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     f_ref = reference_rate(grids)  # 16, or 64 where a scattering volume is a few voxels across
     checked = {"samples_per_voxel": f_ref, "termination": 0.0, **own, **(raycast_options or {})}
     probe.renderer.options = probe.renderer.options.with_(**checked)
+    from rcq.renderer import HOMOGENEOUS_SCATTER_F
+
+    thin_rate = [g for g in grids if g.albedo_max and g.medium is not None and g.medium.is_homogeneous()]
+    if thin_rate and float(checked["samples_per_voxel"]) < HOMOGENEOUS_SCATTER_F:
+        progress(f"NOTE: the agreement's raycast takes samples_per_voxel={float(checked['samples_per_voxel']):g} "
+                 f"(from {'--raycast' if 'samples_per_voxel' in (raycast_options or {}) else 'the scene'}) in "
+                 "a scattering homogeneous medium, one voxel its shape's box across: too few for its single "
+                 f"scattering (2 gave a sphere's 19 % less light than volpath); {HOMOGENEOUS_SCATTER_F:g} or more "
+                 "agree, compare's own choice is 64")
     for g in grids:  # what raycast refuses to scatter (an RGB albedo, a varying albedo grid), before rendering
         probe.renderer.scattering(scene, g)
     mask = medium_pixels(scene)
