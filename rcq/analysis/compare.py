@@ -1039,8 +1039,8 @@ def dense_medium_check(scene, grids, mask, quick: bool, progress) -> dict:
             "tentative collision every 1/majorant where the medium is thinner than that")
     if mean > NULL_COLLISIONS_REFUSED:
         raise OptionError(
-            f"compare: {what}; at 2 million a second (2 LLVM cores) that is {_duration(total / 2e6)} of kernels "
-            "that Dr.Jit cannot stop midway. Lower the "
+            f"compare: {what}; at 2 million a second (2 LLVM cores) that is at least {_duration(total / 2e6)} of "
+            "kernels that Dr.Jit cannot stop midway. Lower the "
             f"medium's scale or its sigma_t (a CT's attenuation per millimetre in a scene in metres is 1000 "
             f"times too large; the bundled absorb.xml makes 6.5 a path, the limit is {NULL_COLLISIONS_REFUSED:g}), "
             "or render raycast alone (rcq render / rcq sweep: its cost does not grow with the density); a volpath "
