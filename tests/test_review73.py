@@ -51,6 +51,17 @@ def test_compare_refuses_a_medium_whose_volpath_paths_make_millions_of_null_coll
     assert "scale" in err and "raycast alone" in err and "the limit is 1000" in err, err
     assert not out.exists(), os.listdir(out)
     assert took < 45, took
+    # the check alone at the bundled scale and at 1e3: nothing said at 6, a NOTE at 1e3, no refusal
+    from rcq.analysis.compare import dense_medium_check, medium_pixels
+    from rcq.io.scene import load_scene_with
+
+    for value, noted in (("6", False), ("1e3", True)):
+        sc = load_scene_with(scene, {"scale": value}, size=16)
+        said = []
+        got = dense_medium_check(sc, mi.load_dict({"type": "raycast"}).renderer.grids(sc), medium_pixels(sc),
+                                 True, said.append)
+        assert (got["mean_per_path"] > 100) == noted and bool(said) == noted, (value, got, said)
+        assert not noted or said[0].startswith("NOTE") and "will be slow" in said[0], said
 
 
 def test_null_collisions_expected_on_a_constant_grid_with_one_hot_voxel():
