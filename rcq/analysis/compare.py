@@ -131,7 +131,7 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
     lights = scene_lights(scene, "scattering")
     W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
     bound = np.full((H, W), environment_bound(scene), np.float64)
-    if not any(g.albedo for g in grids):
+    if not any(g.albedo_max for g in grids):
         return np.maximum(bound, 1e-6)
     if sub is None:  # 4 x 4 probe rays a pixel, fewer for large films: at most about 2^20 rays (25 MB an array)
         sub = max(1, min(4, int(math.sqrt(2**20 / max(W * H, 1)))))
@@ -155,7 +155,7 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
 
     do, dd = spread(o), spread(d)
     for g in grids:
-        if not g.albedo:
+        if not g.albedo_max:
             continue
         gg = abs(g.phase_g or 0.0)
         p_max = (1 + gg) / (4 * math.pi * (1 - gg) ** 2)
@@ -174,7 +174,7 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
             r = np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi)))
             E += max(light.color) / np.maximum(r, 1e-2) ** 2
         E = E.reshape(H, sub, W, sub).max(axis=(1, 3))
-        bound = np.maximum(bound, environment_bound(scene) + g.albedo * p_max * E)
+        bound = np.maximum(bound, environment_bound(scene) + g.albedo_max * p_max * E)
     return np.maximum(bound, 1e-6)
 
 
@@ -244,19 +244,37 @@ def medium_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> np
             if m is not None and m.ptr not in [x.ptr for x in media]:
                 media.append(m)
     table = transition_table(scene, media)
+    passes = _through(scene)
     current = mi.Int32(0 if sensor_medium is not None else -1)
     live, hit = mi.Bool(True), current >= 0
     for _ in range(max_hits):
         if not dr.any(live):
             break
         si = scene.ray_intersect(ray, live)
-        live = live & si.is_valid() & si.shape.is_medium_transition()
+        live = live & si.is_valid() & passes(si)
         current = dr.select(live, next_medium(table, si, ray.d, current), current)
         hit |= live & (current >= 0)
         ray = si.spawn_ray(ray.d)
         dr.eval(ray, live, current, hit)  # one kernel a crossing, the same each time (compiled once)
     # a sensor whose ray does not depend on the position (a radiancemeter: one fixed ray) gives width 1
     return np.broadcast_to(np.array(hit, bool), (H * sub * W * sub,)).reshape(H, sub, W, sub).any(axis=(1, 3))
+
+
+def _through(scene):
+    """``passes(si)``: whether a walk goes on through the hit ``si`` as volpath does: a medium-transition
+    surface, or a null-BSDF shape of no medium (:func:`rcq.volume.grid.invisible_shape`, which volpath neither
+    draws nor stops at; before review73 compare's walks stopped there, as at a floor)."""
+    from rcq.volume.grid import invisible_shape
+
+    ghosts = [mi.ShapePtr(sh) for sh in scene.shapes() if invisible_shape(sh)]
+
+    def passes(si):
+        through = si.shape.is_medium_transition()
+        for ptr in ghosts:
+            through |= si.shape == ptr
+        return through
+
+    return passes
 
 
 def _camera_rays(scene, sub: int | None = None):
@@ -313,13 +331,14 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
     table = transition_table(scene, media)
     start = ptrs.index(sensor.get_medium().ptr) if sensor.get_medium() is not None else -1
     current = mi.Int32(start)
+    passes = _through(scene)
     live, escaped = mi.Bool(True), mi.Bool(False)
     for _ in range(max_hits):
         if not dr.any(live):
             break
         si = scene.ray_intersect(ray, live)
         escaped |= live & ~si.is_valid() & (current >= 0)
-        live = live & si.is_valid() & si.shape.is_medium_transition()
+        live = live & si.is_valid() & passes(si)
         current = dr.select(live, next_medium(table, si, ray.d, current), current)
         ray = si.spawn_ray(ray.d)
         dr.eval(ray, live, current, escaped)
@@ -344,17 +363,18 @@ def undrawn_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> t
     environment through it: the two render different images in those pixels, because of the scene."""
     ray, W, H, sub = _camera_rays(scene, sub)
     live, met = mi.Bool(True), mi.Bool(False)
+    passes = _through(scene)
     shapes = [sh for sh in scene.shapes() if not sh.is_medium_transition()]
     which = mi.Int32(-1)
     for _ in range(max_hits):
         if not dr.any(live):
             break
         si = scene.ray_intersect(ray, live)
-        other = live & si.is_valid() & ~si.shape.is_medium_transition()
+        other = live & si.is_valid() & ~passes(si)
         met |= other
         for i, sh in enumerate(shapes):
             which = dr.select(other & (si.shape == mi.ShapePtr(sh)), i, which)
-        live &= si.is_valid() & si.shape.is_medium_transition()
+        live &= si.is_valid() & passes(si)
         ray = si.spawn_ray(ray.d)
         dr.eval(ray, live, met, which)
     seen = sorted({int(i) for i in np.unique(np.array(which)) if i >= 0})
@@ -375,12 +395,13 @@ def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
     u = (np.arange(n) + 0.5) / n
     pts = []
     for g in grids:
-        if g.albedo:
+        if g.albedo_max:
             cube = np.array([[x, y, z, 1.0] for x in u for y in u for z in u])
             pts.append((cube @ g.to_world.T)[:, :3])
     if not pts:
         return False
     p = np.concatenate(pts)
+    passes = _through(scene)
     for light in scene_lights(scene, "scattering"):
         if light.kind == "directional":
             d = np.broadcast_to(-np.array(light.vector, np.float64), p.shape)
@@ -397,8 +418,8 @@ def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
             if not dr.any(live):
                 break
             si = scene.ray_intersect(ray, live)
-            blocked |= live & si.is_valid() & ~si.shape.is_medium_transition()
-            live &= si.is_valid() & si.shape.is_medium_transition()
+            blocked |= live & si.is_valid() & ~passes(si)
+            live &= si.is_valid() & passes(si)
             t_left = ray.maxt - si.t
             ray = si.spawn_ray(ray.d)
             ray.maxt = dr.maximum(t_left, 0.0)
@@ -681,6 +702,12 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     own = getattr(scene.integrator(), "renderer", None)
     own = own.options.given if own is not None else {}
     probe = mi.load_dict({"type": "raycast"})
+    # raycast's warning that a scattering homogeneous medium (one voxel) takes too few samples at its f: compare
+    # sets the rates itself (the agreement at 64 there: reference_rate) and its speed rows sweep f on purpose, so
+    # the warning, said at the default f = 2 as the grids loaded and again for each low f of the rows (6 lines
+    # on a homogeneous sphere, none of them about a render the test looked at: review73), is left to the NOTE
+    # below, said where the agreement's own f is low (the scene's XML or --raycast set it)
+    warnings.filterwarnings("ignore", message=r"the homogeneous medium of .* too few for its single scattering")
     grids = probe.renderer.grids(scene)  # several volumes: the offsets' check takes them all
     # its warning that raycast draws media only (shapes it does not draw) is said once: each raycast and
     # rcq_exact of the rows below, and the box-filter copy of the scene, would say it again (4 times before)
@@ -688,6 +715,15 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     f_ref = reference_rate(grids)  # 16, or 64 where a scattering volume is a few voxels across
     checked = {"samples_per_voxel": f_ref, "termination": 0.0, **own, **(raycast_options or {})}
     probe.renderer.options = probe.renderer.options.with_(**checked)
+    from rcq.renderer import HOMOGENEOUS_SCATTER_F
+
+    thin_rate = [g for g in grids if g.albedo_max and g.medium is not None and g.medium.is_homogeneous()]
+    if thin_rate and float(checked["samples_per_voxel"]) < HOMOGENEOUS_SCATTER_F:
+        progress(f"NOTE: the agreement's raycast takes samples_per_voxel={float(checked['samples_per_voxel']):g} "
+                 f"(from {'--raycast' if 'samples_per_voxel' in (raycast_options or {}) else 'the scene'}) in "
+                 "a scattering homogeneous medium, one voxel its shape's box across: too few for its single "
+                 f"scattering (2 gave a sphere's 19 % less light than volpath); {HOMOGENEOUS_SCATTER_F:g} or more "
+                 "agree, compare's own choice is 64")
     for g in grids:  # what raycast refuses to scatter (an RGB albedo, a varying albedo grid), before rendering
         probe.renderer.scattering(scene, g)
     mask = medium_pixels(scene)
@@ -704,6 +740,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         raise OptionError(f"compare: no medium has any extinction ({said}): raycast and volpath both render the "
                           "environment exactly, and the test would PASS on 0 values whatever raycast does; give "
                           "the medium a positive scale and sigma_t")
+    nulls = dense_medium_check(scene, grids, mask, quick, progress)
     outside = sensor_medium_outside(scene)
     sensor = scene.sensors()[0]
     if outside is not None and sensor.get_medium().is_homogeneous():  # no agreement to test: different scenes
@@ -757,7 +794,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     result: dict = {"scene": os.path.realpath(scene_path), "res": res, "albedo": albedo,
                     "volpath_max_depth": max_depth,
                     "sampler": scene.sensors()[0].sampler().class_name(), "scene_sampler": sampler,
-                    "colour_space": colour_space(scene),
+                    "colour_space": colour_space(scene), "volpath_null_collisions": nulls,
                     "key": render_key(scene_path, scene, defines, integrator=probe,
                                       extra={"quick": quick, "volpath": str(volpath)})}
 
@@ -813,7 +850,11 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         opts_text += f"; from the scene: {', '.join(own)}"
     progress(f"agreement raycast ({opts_text}) vs volpath (max_depth={max_depth}, {B_vp}x{spp_vp} spp): "
              f"{verdict}")
-    result["offsets"] = offset_check(agree_scene, grids, rc, vp, floor)  # every medium's offsets
+    # every medium's offsets, traced in the scene the agreement rendered with that scene's own shapes: the grids of
+    # `scene` name its shapes, which a box-filter copy's rays never meet (review73: every film with Mitsuba's
+    # default gaussian filter was predicted a bias of exactly 0, e.g. absorb.xml so at 16x16: 0 against -1.8e-5)
+    agree_grids = grids if agree_scene is scene else mi.load_dict({"type": "raycast"}).renderer.grids(agree_scene)
+    result["offsets"] = offset_check(agree_scene, agree_grids, rc, vp, floor)
     progress(describe_offsets(result["offsets"]))
     if scattering and scene.environment() is not None and probe.renderer.options.env_samples > 0:
         no_env = mi.load_dict({"type": "raycast"})
@@ -947,6 +988,65 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         for r in rows:
             w.writerow([r[c] for c in cols])
     return result
+
+
+#: expected null collisions per volpath path (the mean over the medium's pixels) above which compare refuses to
+#: start: the bundled absorb.xml and scatter.xml have 6.5, a fog tunnel with a dense block (fog.xml's grid) 170
+NULL_COLLISIONS_REFUSED = 1000.0
+#: ... and above which it says volpath will be slow
+NULL_COLLISIONS_SLOW = 100.0
+
+
+def _duration(seconds: float) -> str:
+    for unit, size in (("days", 86400.0), ("hours", 3600.0), ("minutes", 60.0)):
+        if seconds >= 2 * size:
+            return f"{seconds / size:.0f} {unit}"
+    return f"{seconds:.0f} s"
+
+
+def volpath_paths(quick: bool) -> int:
+    """The volpath paths compare traces per pixel: the agreement's batches, the speed rows' spp, and the
+    unlimited-depth render of a scattering medium (at most)."""
+    B, spp = (6, 64) if quick else (8, 256)
+    return B * spp + sum(SPP_SWEEP[:3] if quick else SPP_SWEEP) + spp * (2 if quick else 4)
+
+
+def dense_medium_check(scene, grids, mask, quick: bool, progress) -> dict:
+    """volpath's expected null collisions per path (:mod:`rcq.analysis.collisions`), said where many and
+    refused (an OptionError, before anything is rendered) where absurd: the mean over the medium's pixels
+    above :data:`NULL_COLLISIONS_REFUSED`. Each null collision is a lookup of the grid in a kernel that Dr.Jit
+    runs to its end: absorb.xml at scale 1e7 (1.05e4 a path, up to 1.0e6) ran 80 s past a SIGTERM at 8x8
+    --quick, and would take hours at compare's 48x48 (review73)."""
+    from rcq.analysis.collisions import expected_null_collisions, majorant
+
+    n = expected_null_collisions(scene, grids)
+    seen = n[mask] if mask.shape == n.shape else n.ravel()
+    mean = float(seen.mean()) if seen.size else 0.0
+    peak = float(n.max(initial=0.0))
+    paths = volpath_paths(quick)
+    total = float(n.sum()) * paths
+    out = {"mean_per_path": mean, "max_per_path": peak, "paths_per_pixel": paths, "total": total}
+    if mean <= NULL_COLLISIONS_SLOW:
+        return out
+    dense = max(grids, key=majorant)
+    mu = majorant(dense)
+    corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ dense.to_world.T
+    diagonal = float(np.linalg.norm(corners[:, :3].max(axis=0) - corners[:, :3].min(axis=0)))
+    what = (f"volpath is expected to make {mean:.3g} null collisions a path (mean over the medium's pixels; up to "
+            f"{peak:.3g}), {total:.3g} in compare's {paths} paths a pixel: the medium "
+            f"{dense.shape_id or '(no id)'!r} has majorant {mu:.3g} (scale {dense.scale:g} x largest sigma_t "
+            f"{float(np.max(dense.data, initial=0.0)):g}) over a box {diagonal:.3g} across, and a path makes a "
+            "tentative collision every 1/majorant where the medium is thinner than that")
+    if mean > NULL_COLLISIONS_REFUSED:
+        raise OptionError(
+            f"compare: {what}; at 2 million a second (2 LLVM cores) that is at least {_duration(total / 2e6)} of "
+            "kernels that Dr.Jit cannot stop midway. Lower the "
+            f"medium's scale or its sigma_t (a CT's attenuation per millimetre in a scene in metres is 1000 "
+            f"times too large; the bundled absorb.xml makes 6.5 a path, the limit is {NULL_COLLISIONS_REFUSED:g}), "
+            "or render raycast alone (rcq render / rcq sweep: its cost does not grow with the density); a volpath "
+            "image by itself at low spp: rcq render SCENE -D integrator=volpath --spp 4 (one render; Ctrl-C stops it)")
+    progress(f"NOTE: {what}: its renders will be slow")
+    return out
 
 
 def coverage_line(covered: dict) -> str:
