@@ -40,9 +40,10 @@ from rcq.march import segments
 from rcq.march.adaptive import F_MAX, step_length
 from rcq.march.intervals import local_ray
 from rcq.march.skip import Skipper, jump_gaps, occupied_interval, visit_range
-from rcq.optics.opacity import neg_log1m, segment_opacity_f64
+from rcq.optics.opacity import neg_log1m, one_minus_exp_f64, segment_opacity_f64
 from rcq.options import RaycastOptions
 from rcq.volume.grid import Grid
+from rcq.volume.preintegrate import OPAQUE_SWITCH
 
 
 @dataclass
@@ -78,10 +79,15 @@ class MarchPlan:
 
 def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool, preintegrated: bool,
                    corrected: bool):
-    """``sample_alpha(alpha, j, length)``: segment j's opacity for fixed point (see the module docstring).
+    r"""``sample_alpha(alpha, j, length, tau)``: segment j's opacity for fixed point (see the module docstring).
 
     A whole segment is neither the last nor a first one shortened by jitter. The TF's opacities are per
-    u = ``opts.opacity_unit(h)`` (h unless ``opacity_unit_distance`` is set).
+    u = ``opts.opacity_unit(h)`` (h unless ``opacity_unit_distance`` is set). A pre-integrated partial segment
+    whose entry's opacity is at least :data:`~rcq.volume.preintegrate.OPAQUE_SWITCH` takes
+    :math:`1 - e^{-\tau}` of its own optical depth ``tau`` (from the table's depths,
+    :meth:`~rcq.volume.preintegrate.PreintegrationTable.partial_depth`; its float32 rounding passes to the
+    opacity times :math:`\tau e^{-\tau}/(1 - e^{-\tau}) \le 1`): the entry's float32 alpha is 1 from a
+    depth of 16.6 on, and every such segment was opaque.
     """
     F64 = dr.float64_array_t(mi.Float)
     u = opts.opacity_unit(h)
@@ -95,13 +101,18 @@ def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool
     else:
         return lambda alpha, j, length: alpha  # every sample weighs one voxel length: r = 1
 
-    def sample_alpha(alpha, j, length):
+    def sample_alpha(alpha, j, length, tau=None):
         if alpha is None:  # physical mode: only tau
             return None
         whole = j + 1.0 < n
         if jittered:
             whole &= (j > 0.0) | (offset == 0.0)
         r = dr.select(whole, r_whole, F64(length) * inv_length)
+        if preintegrated:
+            return dr.if_stmt((alpha, r, tau), r != 1.0,
+                              lambda a, r, t: dr.select(a >= OPAQUE_SWITCH, one_minus_exp_f64(t),
+                                                        segment_opacity_f64(a, r)),
+                              lambda a, r, t: F64(a))
         # A branch, not a select: where every lane of a packet has r == 1 (f = 1,
         # whole segments) the float64 log and exp are not evaluated.
         return dr.if_stmt((alpha, r), r != 1.0, lambda a, r: segment_opacity_f64(a, r),
@@ -252,6 +263,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     # dataclasses there would become (checked) loop state.
     lookup, classify, source = grid.lookup, plan.classify, plan.source
     table_lookup = None if plan.table is None else plan.table.lookup
+    table_depth = None if plan.table is None else plan.table.partial_depth
     V = -mi.Vector3f(d)
     comp = plan.compositor if replay is None else replay.compositor(plan.compositor)
     reverse = comp.reverse
@@ -324,17 +336,21 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             i_next, lazy = _next_visit(i, lazy, active, gap_from, gap_to, advance, jump)
             s_next, e_next = segments.bounds(n - 1.0 - i_next if reverse else i_next, t0, t1, dt, n, offset)
             v_ahead = lookup.eval(a + b * (0.5 * (s_next + e_next)))[0]
+        # a segment shorter than the step (the sample_alpha's rule): the pre-integrated one's depth is then
+        # the table's depth scaled (PreintegrationTable.partial_depth)
+        partial = None if table_depth is None else ~((j + 1.0 < n) & ((j > 0.0) | (offset == 0.0)))
         with dr.resume_grad(when=replay_step is not None):
             tau, color, alpha, v_carried, after = _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e,
                                                     length, t_mid, v_carried, reverse, sigma_scale, inv_h, dt,
                                                     corrected, h, replay_step is not None,
                                                     replay is not None and replay.cells is not None,
                                                     (value_of, v) if ahead else None,
-                                                    replay is not None and replay.tf is not None)
+                                                    replay is not None and replay.tf is not None,
+                                                    table_depth, partial)
         if replay_step is not None:
             acc = replay_step(acc, tau, color, after)
         else:
-            acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length) if comp.uses_alpha else None)
+            acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length, tau) if comp.uses_alpha else None)
         taken += 1.0
         if ahead:
             i = i_next
@@ -347,7 +363,8 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
 
 
 def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length, t_mid, v_carried, reverse,
-             sigma_scale, inv_h, dt, corrected, h, replaying, cells=False, ahead=None, tf_explicit=False):
+             sigma_scale, inv_h, dt, corrected, h, replaying, cells=False, ahead=None, tf_explicit=False,
+             table_depth=None, partial=None):
     """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
 
     ``ahead``: ``(value_of, v)`` when the march read the segment's value ahead: the classifier's
@@ -372,10 +389,11 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         v_back = v_carried if reverse else v_new
         v_carried = dr.detach(v_new) if replaying else v_new
         color, alpha = table_lookup(v_front, v_back)
-        # A segment shorter than the step (first with jitter, last) takes
+        # A segment shorter than the step (first with jitter, last: ``partial``) takes
         # the entry of its end values with its optical depth scaled by
-        # its length: exact for a constant value.
-        tau = neg_log1m(alpha) * (length / dt)
+        # its length: exact for a constant value. (Where the entry is nearly opaque, the depth
+        # from the table's depths: float32's alpha is 1 from a depth of 16.6 on.)
+        tau = table_depth(v_front, v_back, alpha, length / dt, partial)
     elif cells and classify is not None:  # TF mode's replay by cells: the value's derivative, by the TF's slopes
         v, base, w = lookup.cell(a + b * t_mid)
         color, alpha, dc, da = classify.with_slopes(v)

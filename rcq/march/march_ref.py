@@ -67,10 +67,10 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
         weigh = length if opts.opacity_correction else voxel_length
         if table is not None:
             # the entry of the segment's end values (a whole step's), its optical depth scaled by length / dt
-            rgb, alpha = table.lookup(lookup_ref(data, a + b * s[:, None], grid.wrap, grid.filter),
-                                      lookup_ref(data, a + b * e[:, None], grid.wrap, grid.filter))
+            rgb, depth = table.lookup(lookup_ref(data, a + b * s[:, None], grid.wrap, grid.filter),
+                                      lookup_ref(data, a + b * e[:, None], grid.wrap, grid.filter), depth=True)
             with np.errstate(divide="ignore", invalid="ignore"):
-                tau = np.where(length > 0.0, -np.log1p(-alpha) * (length / dt), 0.0)
+                tau = np.where(length > 0.0, depth * (length / dt), 0.0)
             tau = np.where(live, tau, 0.0)
             C += (T * -np.expm1(-tau))[:, None] * rgb
         elif opts.tf is None:
@@ -129,31 +129,32 @@ def _tf_breaks(tf) -> np.ndarray:
     raise ValueError(f"preintegral_ref: a 1D linear or window TF (got {tf.kind!r})")
 
 
-def preintegral_ref(tf, s_f, s_b, length_over_u: float):
+def preintegral_ref(tf, s_f, s_b, length_over_u: float, depth: bool = False):
     r"""float64 pre-integral of segments whose value runs linearly from ``s_f`` to ``s_b``: ``(C (P, 3),
-    alpha (P,))``, the opacity-weighted colour and the opacity of each.
+    alpha (P,))``, the opacity-weighted colour and the opacity of each (``depth``: the optical depth
+    :math:`\tau(1)` instead of the opacity, which is 1 in float64 from :math:`\tau = 37` on).
 
     Derivation. Over the segment, :math:`s(u) = s_f + u(s_b - s_f)`, :math:`u \in [0, 1]`; with the TF's
-    opacity :math:`lpha(s)` per unit length u and :math:`\Lambda = \ell/u` (the segment's length in
-    those units), the optical depth to u is :math:`	au(u) = \Lambda \int_0^u -\ln(1 - lpha(s(v)))\,dv`
-    and :math:`C = \int_0^1 e^{-	au(u)}\,	au'(u)\,c(s(u))\,du`, :math:`lpha = 1 - e^{-	au(1)}`.
+    opacity :math:`\alpha(s)` per unit length u and :math:`\Lambda = \ell/u` (the segment's length in
+    those units), the optical depth to u is :math:`\tau(u) = \Lambda \int_0^u -\ln(1 - \alpha(s(v)))\,dv`
+    and :math:`C = \int_0^1 e^{-\tau(u)}\,\tau'(u)\,c(s(u))\,du`, :math:`\alpha = 1 - e^{-\tau(1)}`.
     The u where s(u) crosses a break of the TF (:func:`_tf_breaks`) cut [0, 1] into pieces on which
-    :math:`lpha` and c are affine in u (a linear TF between two control points, or constant beyond
-    them; a window is constant between its ends). On a piece :math:`[u_a, u_b]` with :math:`w = 1 - lpha`
+    :math:`\alpha` and c are affine in u (a linear TF between two control points, or constant beyond
+    them; a window is constant between its ends). On a piece :math:`[u_a, u_b]` with :math:`w = 1 - \alpha`
     running linearly from :math:`w_a` to :math:`w_b`:
 
-    * :math:`	au(u_b) - 	au(u_a) = \Lambda (u_b - u_a)\,\overline{-\ln w}`, the mean in closed form
+    * :math:`\tau(u_b) - \tau(u_a) = \Lambda (u_b - u_a)\,\overline{-\ln w}`, the mean in closed form
       (:func:`_mean_neg_log`); the same at any u inside the piece, with w(u) as the far end;
-    * integrating by parts, :math:`\int_{u_a}^{u_b} e^{-	au}	au' c\,du = e^{-	au(u_a)} c_a -
-      e^{-	au(u_b)} c_b + c' \int_{u_a}^{u_b} e^{-	au}\,du`, and :math:`c'(u_b - u_a) = c_b - c_a`, so
-      the piece adds :math:`e^{-	au_a} c_a - e^{-	au_b} c_b + (c_b - c_a) S`, S the mean of
-      :math:`e^{-	au}` over the piece: the only quadrature, 24-point Gauss-Legendre of a smooth function
-      in [0, 1] (a piece that is opaque from its start has :math:`e^{-	au} = 0` inside and adds
-      :math:`e^{-	au_a} c_a`, a wall's colour).
+    * integrating by parts, :math:`\int_{u_a}^{u_b} e^{-\tau}\tau' c\,du = e^{-\tau(u_a)} c_a -
+      e^{-\tau(u_b)} c_b + c' \int_{u_a}^{u_b} e^{-\tau}\,du`, and :math:`c'(u_b - u_a) = c_b - c_a`, so
+      the piece adds :math:`e^{-\tau_a} c_a - e^{-\tau_b} c_b + (c_b - c_a) S`, S the mean of
+      :math:`e^{-\tau}` over the piece: the only quadrature, 24-point Gauss-Legendre of a smooth function
+      in [0, 1] (a piece that is opaque from its start has :math:`e^{-\tau} = 0` inside and adds
+      :math:`e^{-\tau_a} c_a`, a wall's colour).
 
-    The ends' :math:`lpha` and c are the affine extrapolation of the TF at the piece's quarter points
+    The ends' :math:`\alpha` and c are the affine extrapolation of the TF at the piece's quarter points
     (inside it, so a window's jump at an end is not read on its wrong side). ``s_f = s_b``: one piece,
-    constant, :math:`lpha = 1 - (1 - lpha(s_f))^\Lambda`, :math:`C = c\,lpha`.
+    constant, :math:`\alpha = 1 - (1 - \alpha(s_f))^\Lambda`, :math:`C = c\,\alpha`.
     """
     s_f = np.asarray(s_f, np.float64).ravel()
     s_b = np.asarray(s_b, np.float64).ravel()
@@ -188,15 +189,19 @@ def preintegral_ref(tf, s_f, s_b, length_over_u: float):
     S = np.sum(_GL_W * np.exp(-(tau_a[..., None] + inner)), axis=-1)
     ea, eb = np.exp(-tau_a), np.exp(-tau_b)
     C = np.sum(ea[..., None] * c_a - eb[..., None] * c_b + (c_b - c_a) * S[..., None], axis=1)
-    return C, -np.expm1(-tau_b[:, -1])
+    return C, (tau_b[:, -1] if depth else -np.expm1(-tau_b[:, -1]))
 
 
 class PreintegratedRef:
-    """The float64 twin of the pre-integration table and its lookup: entries of :func:`preintegral_ref` for
+    r"""The float64 twin of the pre-integration table and its lookup: entries of :func:`preintegral_ref` for
     a whole step (h/f, in the TF's opacity unit) at the values ``lo + i (hi - lo)/(n - 1)``, i < n, over the
     data's range (hi = lo + 1 for constant data; n the option's, else the automatic resolution), looked up
     bilinearly in (front, back), clamped to the range, as the kernel's texture is (its texel i at
-    ``(i + 1/2)/n`` holds the value ``lo + i step``). Entries are computed as lookups need them."""
+    ``(i + 1/2)/n`` holds the value ``lo + i step``). Entries are computed as lookups need them, and hold
+    the optical depth :math:`\tau_k` besides C: the lookup's opacity is :math:`\sum_k W_k \alpha_k` (W the
+    bilinear weights), its optical depth :math:`-\ln(1 - \sum_k W_k \alpha_k) = -\ln \sum_k W_k
+    e^{-\tau_k}`, taken as :math:`m - \ln \sum_k W_k e^{m - \tau_k}` (m the least :math:`\tau_k` of weight >
+    0), finite at any depth (from alpha, float64's 1 - alpha is 0 from a depth of 37 on)."""
 
     def __init__(self, grid: Grid, opts: RaycastOptions):
         from rcq.volume.preintegrate import auto_resolution  # the resolution rule only, not the table
@@ -215,33 +220,41 @@ class PreintegratedRef:
         self._A = np.full(self.n * self.n, np.nan) if small else None
 
     def entries(self, i, j):
-        """``(C (P, 3), alpha (P,))`` of the table's entries (i, j): front value i, back value j (int arrays)."""
+        """``(C (P, 3), tau (P,))`` of the table's entries (i, j): front value i, back value j (int arrays)."""
         key = np.asarray(i, np.int64) * self.n + np.asarray(j, np.int64)
         todo = np.unique(key if self._C is None else key[np.isnan(self._A[key])])
         if todo.size:
             C, A = preintegral_ref(self.tf, self.lo + (todo // self.n) * self.step,
-                                   self.lo + (todo % self.n) * self.step, self.length_over_u)
+                                   self.lo + (todo % self.n) * self.step, self.length_over_u, depth=True)
             if self._C is None:  # a table too large to keep: these entries only
                 return C[np.searchsorted(todo, key)], A[np.searchsorted(todo, key)]
             self._C[todo], self._A[todo] = C, A
         return self._C[key], self._A[key]
 
-    def lookup(self, v_f, v_b):
-        """``(colour per unit opacity (N, 3), alpha (N,))`` of whole steps from ``v_f`` to ``v_b``."""
+    def lookup(self, v_f, v_b, depth: bool = False):
+        """``(colour per unit opacity (N, 3), alpha (N,))`` of whole steps from ``v_f`` to ``v_b`` (``depth``:
+        the optical depth instead of alpha)."""
         def split(v):
             X = np.clip((np.asarray(v, np.float64) - self.lo) / self.step, 0.0, self.n - 1.0)
             k = np.minimum(np.floor(X), self.n - 2).astype(np.int64)
             return k, X - k
 
         (y, fy), (x, fx) = split(v_f), split(v_b)
-        C, A = 0.0, 0.0
+        W, C, tau = [], [], []
         for dy, wy in ((0, 1.0 - fy), (1, fy)):
             for dx, wx in ((0, 1.0 - fx), (1, fx)):
-                c, a = self.entries(y + dy, x + dx)
-                C, A = C + (wy * wx)[:, None] * c, A + wy * wx * a
+                c, t = self.entries(y + dy, x + dx)
+                W.append(wy * wx), C.append(c), tau.append(t)
+        W, tau = np.array(W), np.array(tau)
+        C = sum(w[:, None] * c for w, c in zip(W, C, strict=True))
+        A = np.sum(W * -np.expm1(-tau), axis=0)
+        m = np.min(np.where(W > 0.0, tau, np.inf), axis=0)
         with np.errstate(divide="ignore", invalid="ignore"):
             rgb = np.where(A[:, None] > 0.0, C / A[:, None], 0.0)
-        return rgb, A
+            # m = inf: every corner of weight > 0 opaque
+            tau_l = np.where(np.isinf(m), np.inf,
+                             m - np.log(np.sum(np.where(W > 0.0, W * np.exp(m - tau), 0.0), axis=0)))
+        return rgb, (tau_l if depth else A)
 
 
 def adaptive_step_ref(grid: Grid, opts: RaycastOptions, a, b, t0, t1, active, behind: float = 0.0):

@@ -37,7 +37,13 @@ only when the TF, the step or the resolution changes.
 Segments shorter than the step (the last one, and the first with jitter)
 are not in the table: they take the entry of their own end values (a whole
 step's) with its optical depth scaled by their length over the step (exact
-for a constant value; :mod:`rcq.march.march`). The float64 twin of the
+for a constant value; :mod:`rcq.march.march`). That depth is read from the
+entries' own optical depths where the entry is nearly opaque
+(:meth:`PreintegrationTable.partial_depth`): the float32 alpha is 1 from a
+depth of 16.6 on, and such a segment, a hundredth of a step long, was opaque
+where its opacity is 0.17. A window's pieces take its constant opacity and
+colour as they are (their quarter points' extrapolation moved 1 - alpha by an
+ulp of alpha: 6e-4 relatively at alpha = 0.9999). The float64 twin of the
 table and of the march is :mod:`rcq.march.march_ref` (its own
 pre-integration, :func:`~rcq.march.march_ref.preintegral_ref`).
 """
@@ -56,6 +62,12 @@ from rcq.optics.opacity import neg_log1m, one_minus_exp
 
 def build_table(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
     """(n, n, 4) TensorXf: (C_r, C_g, C_b, alpha) for s_f (rows) x s_b (columns)."""
+    return build_tables(tf, lo, hi, n, length_over_h, substeps)[0]
+
+
+def build_tables(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
+    """``(table, tau)``: :func:`build_table`'s (n, n, 4) TensorXf and the entries' optical depths (``mi.Float``,
+    n * n, row-major; at most 1e30), of which its alpha is ``one_minus_exp``."""
     from rcq.optics.transfer import LinearTF, WindowTF
 
     if type(tf) in (LinearTF, WindowTF):
@@ -116,9 +128,13 @@ def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, 
         # the piece's ends from its quarter points (inside it: a steep TF's value at a break, rounded to the
         # wrong side, would bend a whole piece), extrapolated: alpha and colour are affine on the piece
         c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
-        c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
-        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-        a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+        if dr.hint(window, mode='scalar'):  # constant on the piece: its value (1.5 a - 0.5 a rounds: an opacity
+            # 0.9999's 1 - alpha was 6e-4 off, its depth 6.5e-5)
+            c_a, c_b, a_a, a_b = c1, c1, a1, a1
+        else:
+            c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
+            c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+            a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
         width = u_next - u
         dtau = dr.select(width > 0.0, lam * width * _mean_neg_log1m(a_a, a_b), 0.0)
         if dr.hint(window, mode='scalar'):  # opacity constant on the piece: S = (1 - e^{-x})/x
@@ -132,7 +148,8 @@ def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, 
         k = dr.select(u_cut <= u_next, k + 1, k)
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
-    return _tensor(idx, n, C, one_minus_exp(mi.Float(dr.minimum(tau, 1e30))))
+    tau = mi.Float(dr.minimum(tau, 1e30))
+    return _tensor(idx, n, C, one_minus_exp(tau)), tau  # entry k = i n + j is lane k
 
 
 def piece_cuts(tf, substeps: int = 64) -> int:
@@ -234,7 +251,7 @@ def _build_table_midpoint(tf, lo: float, hi: float, n: int, length_over_h: float
         C += dr.exp(-tau) * one_minus_exp(tau_k) * color
         tau += tau_k
         k += 1
-    return _tensor(idx, n, C, one_minus_exp(tau))
+    return _tensor(idx, n, C, one_minus_exp(tau)), mi.Float(dr.minimum(tau, 1e30))
 
 
 def _substeps_to_take(tf, s_f, s_b, substeps: int):
@@ -297,19 +314,32 @@ def segment_ref(tf, s_f: float, s_b: float, length_over_h: float, points: int = 
     return C, alpha
 
 
+#: The opacity from which a partial segment's optical depth is read from the entries' depths
+#: (:meth:`PreintegrationTable.partial_depth`); below it, 1 - alpha is within 2^-24 / 0.5 relatively.
+OPAQUE_SWITCH = 0.5
+OPAQUE_TAU = math.log(2.0)
+
+
 class PreintegrationTable:
     """The table and its bilinear lookup."""
 
     def __init__(self, tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
         t0 = time.perf_counter()
         self.lo, self.hi, self.n = float(lo), float(hi), int(n)
-        tensor = build_table(tf, self.lo, self.hi, self.n, float(length_over_h), substeps)
-        dr.eval(tensor)
+        tensor, tau = build_tables(tf, self.lo, self.hi, self.n, float(length_over_h), substeps)
+        dr.eval(tensor, tau)
         self.texture = mi.Texture2f(tensor, use_accel=False, filter_mode=dr.FilterMode.Linear,
                                     wrap_mode=dr.WrapMode.Clamp)
+        # The entries' optical depths, kept where some entry's opacity reaches OPAQUE_SWITCH: a partial segment
+        # there takes its optical depth from them (partial_depth), not from the float32 alpha, which holds
+        # 1 - e^-tau to 2^-24 absolutely (1 from tau = 16.6 on)
+        self.depth = None
+        if float(dr.max(tau)[0] if dr.width(tau) else 0.0) >= OPAQUE_TAU:
+            self.depth = mi.Texture2f(mi.TensorXf(tau, shape=(self.n, self.n, 1)), use_accel=False,
+                                      filter_mode=dr.FilterMode.Nearest, wrap_mode=dr.WrapMode.Clamp)
         dr.sync_thread()
         self.build_seconds = time.perf_counter() - t0
-        self.bytes = self.n * self.n * 4 * 4
+        self.bytes = self.n * self.n * 4 * (4 if self.depth is None else 5)
         # the lookup's constants as opaque values: the march kernel is the same for another data range
         span = max(self.hi - self.lo, 1e-30)
         # Texel centres at (i + 0.5)/n hold the grid values lo + i step.
@@ -325,16 +355,55 @@ class PreintegrationTable:
         self._scale = dr.opaque(mi.Float, scale)
         self._off = dr.opaque(mi.Float, 0.5 / self.n)
 
-    def lookup(self, s_f, s_b):
-        """(colour per unit opacity, alpha) of a full-length segment."""
+    def _position(self, s_f, s_b):
         db, df = s_b - self._lo, s_f - self._lo
         if self._pre is not None:
             db, df = db * self._pre, df * self._pre
         x = dr.fma(db, self._scale, self._off)  # texture x = column = back value
         y = dr.fma(df, self._scale, self._off)
-        r, g, b, alpha = self.texture.eval(mi.Point2f(x, y))
+        return mi.Point2f(x, y)
+
+    def lookup(self, s_f, s_b):
+        """(colour per unit opacity, alpha) of a full-length segment."""
+        r, g, b, alpha = self.texture.eval(self._position(s_f, s_b))
         inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
         return mi.Color3f(r * inv, g * inv, b * inv), alpha
+
+    def partial_depth(self, s_f, s_b, alpha, ratio, partial):
+        r"""The optical depth of a segment ``ratio`` times the step long from ``s_f`` to ``s_b``, whose whole
+        step's entry has the opacity ``alpha`` (:meth:`lookup`): :math:`-\ln(1 - \alpha)` times ``ratio``.
+
+        Where the segment is ``partial`` (shorter than the step: a ray's first with jitter, its last) and
+        alpha at least :data:`OPAQUE_SWITCH`, the same quantity from the entries' optical depths
+        :math:`\tau_k` instead of the float32 alpha (which is 1 from :math:`\tau = 16.6` on: a segment of a
+        hundredth of a step at :math:`\tau = 27.7` was opaque, its opacity is 0.24): the bilinear weights
+        :math:`W_k` of the lookup give :math:`1 - \alpha = \sum_k W_k e^{-\tau_k}`, so
+        :math:`-\ln(1 - \alpha) = m - \ln \sum_k W_k e^{m - \tau_k}` with m the least :math:`\tau_k` of
+        weight > 0 (the sum then lies in [W_m, 1]: no underflow at any depth). Elsewhere the bits of
+        ``neg_log1m(alpha) * ratio``, and no table of depths without an entry that reaches the switch."""
+        tau = neg_log1m(alpha) * ratio
+        if self.depth is None:
+            return tau
+        return dr.if_stmt((s_f, s_b, ratio, tau), partial & (alpha >= OPAQUE_SWITCH),
+                          lambda s_f, s_b, ratio, tau: self._depth(s_f, s_b) * ratio,
+                          lambda s_f, s_b, ratio, tau: tau)
+
+    def _depth(self, s_f, s_b):
+        r""":math:`-\ln(1 - \alpha)` of the bilinear lookup's alpha at (s_f, s_b), from the entries' depths."""
+        p = self._position(s_f, s_b)
+        corners = self.depth.eval_fetch(p)  # (x0, y0), (x1, y0), (x0, y1), (x1, y1)
+        n = float(self.n)
+        fx, fy = dr.fma(p.x, n, -0.5), dr.fma(p.y, n, -0.5)
+        wx, wy = fx - dr.floor(fx), fy - dr.floor(fy)
+        W = ((1.0 - wx) * (1.0 - wy), wx * (1.0 - wy), (1.0 - wx) * wy, wx * wy)
+        t = [c[0] for c in corners]
+        m = mi.Float(dr.inf)
+        for w_k, t_k in zip(W, t, strict=True):
+            m = dr.select(w_k > 0.0, dr.minimum(m, t_k), m)
+        S = mi.Float(0.0)
+        for w_k, t_k in zip(W, t, strict=True):
+            S += dr.select(w_k > 0.0, w_k * dr.exp(m - t_k), 0.0)
+        return m - dr.log(S)
 
 
 def auto_resolution(tf, lo: float, hi: float) -> int:

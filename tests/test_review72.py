@@ -1,0 +1,90 @@
+"""Review 72: pre-integrated classification's hard cases (a nearly opaque entry's partial segments, the linear
+TF's table build)."""
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.march.march import march
+from rcq.march.march_ref import march_ref
+from rcq.optics.transfer import LinearTF, WindowTF
+from rcq.options import RaycastOptions
+from rcq.renderer import make_plan
+from rcq.volume.grid import Grid
+
+PLAIN = np.array([[0, 0, 0, 0, 0], [0.3, 1, 0.5, 0, 0.2], [0.6, 0.2, 1, 0.3, 0.6], [1, 0, 0, 1, 0.9]], float)
+
+
+def _grid(data):
+    M = np.eye(4)
+    M[:3, :3] *= 0.5
+    M[:3, 3] = 0.5  # world [-1, 1]^3 -> the unit cube
+    grid = Grid(data=np.asarray(data, np.float32), to_local=M)
+    grid.store()
+    return grid
+
+
+def _march(grid, opts, o, d):
+    C, T, _ = march(make_plan(grid, opts), mi.Point3f(*o.T.astype(np.float32)),
+                    mi.Vector3f(*d.T.astype(np.float32)), mi.Float(np.inf), True)
+    return np.array(C, np.float64).T, np.array(T, np.float64)
+
+
+def _edge_rays(L, y):
+    """Rays at 45 degrees across the box's edge x = 1, z = -1 (world [-1, 1]^3): each enters the face z = -1 at
+    x = 1 - L / sqrt(2) and leaves the face x = 1, a chord of length L inside the box."""
+    d = np.tile(np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0), (len(L), 1))
+    P = np.stack([1.0 - L / np.sqrt(2.0), y, -np.ones(len(L))], 1)
+    return P - 3.0 * d, d
+
+
+def test_a_short_segment_through_a_nearly_opaque_entry_is_not_opaque():
+    """A user renders a dense iso window (opacity 0.9999 per voxel, the material filling the box) at the coarse
+    rate pre-integration is for, f = 0.5: a whole step's optical depth is 2 (-ln 1e-4) = 18.4, and its table
+    entry's float32 opacity 1 - e^-18.4 rounds to exactly 1. Rays that cross the box's edge have one segment,
+    shorter than the step (chord L): its optical depth is the entry's scaled by L / dt, so the transmittance is
+    exactly (1 - 0.9999)^(L / h) (constant value: the entry is exact, the scaling too). Before, the scaling
+    took -ln(1 - 1) and every such ray was opaque: T = 0 and colour 1 where T = 0.946 (L = 0.003 dt) to 6e-8
+    (0.9 dt). Now partial segments of a nearly opaque entry take its optical depth from the entries' depths
+    (the table keeps them): -ln T within 5e-5 of the exact value of the TF's float32 opacity."""
+    grid = _grid(np.full((12, 12, 12), 0.42))
+    h = grid.voxel_length
+    opts = RaycastOptions(tf=WindowTF(0.4, 0.45, color=(1, 0.5, 0.2), alpha=0.9999), order="preintegrated",
+                          termination=0.0, preintegration_table=64, samples_per_voxel=0.5)
+    L = np.array([0.003, 0.01, 0.03, 0.1, 0.3, 0.6, 0.9]) * (h / 0.5)
+    o, d = _edge_rays(L, np.zeros(len(L)))
+    C, T = _march(grid, opts, o, d)
+    T_exact = (1.0 - np.float64(np.float32(0.9999))) ** (L / h)  # the kernel's TF holds float32 opacities
+    # the optical depth, within the float32 chord's rounding (an ulp of t = 3 is 2.4e-7: 1.3e-5 in depth)
+    with np.errstate(divide="ignore"):
+        np.testing.assert_allclose(-np.log(T), -np.log(T_exact), atol=5e-5)
+    np.testing.assert_allclose(C, (1.0 - T_exact)[:, None] * [1.0, 0.5, 0.2], atol=2e-5)
+    # fixed-point compositing codes the same opacity (it took 1 - (1 - alpha)^r of the float32 alpha: 1)
+    _, T16 = _march(grid, opts.with_(accumulation_bits=16), o, d)
+    np.testing.assert_allclose(T16, T_exact, atol=4e-5)
+
+
+@pytest.mark.parametrize("name, tf, kw, tol", [
+    ("window 0.9999 at f = 0.5", WindowTF(0.3, 0.7, color=(1, 0.5, 0.2), alpha=0.9999), {"samples_per_voxel": 0.5},
+     1e-4),
+    ("4-point TF, unit h/30", LinearTF(PLAIN), {"opacity_unit_distance": 1 / 6 / 30}, 3e-4),
+    ("4-point TF, unit h/1000", LinearTF(PLAIN), {"opacity_unit_distance": 1 / 6 / 1000}, 1e-3),
+])
+def test_short_segments_through_dense_random_data_agree_with_the_twin(name, tf, kw, tol):
+    """Random values in [0, 1] on a 12^3 grid, 200 rays across the box's edge with chords of 0.003 to 1 step
+    (one partial segment each), kernel against its float64 twin (`march_ref`, the same 64^2 grid of entries,
+    bilinear in the opacity: its depth is -ln sum_k W_k e^-tau_k, from the entries' depths tau_k). Measured
+    max |T - T_ref| before -> after: the window (depth 18.4 a step) 0.94 -> 2.9e-5; the 4-point TF (opacity
+    up to 0.9 per unit) at an opacity unit of h/30 (depths up to 35 a step) 0.94 -> 9.6e-5, at h/1000 (depths
+    up to 1150) 0.91 -> 2.8e-4; there the twin itself was wrong (its float64 alpha is 1 from a depth of 37:
+    T_ref 0 where the kernel's T, now, is 0.946)."""
+    rng = np.random.default_rng(72)
+    grid = _grid(rng.uniform(0, 1, (12, 12, 12)))
+    assert grid.voxel_length == pytest.approx(1 / 6)
+    opts = RaycastOptions(tf=tf, order="preintegrated", termination=0.0, preintegration_table=64, **kw)
+    dt = grid.voxel_length / opts.samples_per_voxel
+    o, d = _edge_rays(dt * 10 ** rng.uniform(-2.5, 0, 200), rng.uniform(-0.9, 0.9, 200))
+    C, T = _march(grid, opts, o, d)
+    C_ref, T_ref = march_ref(grid, opts, o, d)
+    assert T_ref.mean() > 0.05, name  # the rays are not all opaque
+    assert np.abs(T - T_ref).max() < tol and np.abs(C - C_ref).max() < tol, (name, np.abs(T - T_ref).max())
