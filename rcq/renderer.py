@@ -189,12 +189,13 @@ HOMOGENEOUS_SCATTER_F = 16.0
 def _warn_flushed_opacities(grid: Grid, opts: RaycastOptions) -> None:
     """A warning naming the TF's opacities that render as exactly 0 at this step
     (:func:`rcq.optics.transfer.flushed_opacities`): subnormal numbers are flushed to 0 in the kernel."""
-    from rcq.optics.transfer import _F32_TINY, flushed_opacities
+    from rcq.optics.transfer import _F32_TINY, LinearTF, WindowTF, flushed_opacities
 
     h = grid.voxel_length
     ratio = (h / opts.samples_per_voxel) / opts.opacity_unit(h)
-    if opts.order == "preintegrated":  # the table's sums take a 64th of a step at a time
-        ratio /= 64.0
+    if opts.order == "preintegrated" and type(opts.tf) not in (LinearTF, WindowTF):
+        ratio /= 64.0  # the midpoint table's sums take a 64th of a step at a time (a linear TF's and a window's
+        # pieces run between its breaks, a constant entry's is the whole step: review72)
     flushed = flushed_opacities(opts.tf, ratio)
     if flushed:
         where, a, tau = flushed[0]

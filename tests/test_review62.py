@@ -151,8 +151,10 @@ def test_opacities_that_the_kernel_flushes_to_zero_are_said():
                                     integrator={"type": "raycast", "tf": "linear", "tf_points": "0 1 1 1 0.5"}))
     for order, a, f, zero in [("post", 0.0, 1, True), ("post", sub, 1, True), ("post", sub, 4, True),
                               ("post", tiny, 1, False), ("post", tiny, 4, True), ("post", 4 * tiny, 4, False),
-                              ("preintegrated", 4 * tiny, 1, True), ("preintegrated", 64 * tiny, 1, False),
-                              ("preintegrated", 64 * tiny, 4, True)]:
+                              # review72: the linear TF's table takes a constant entry as one piece, not 64,
+                              # and flushes where post does (4 x tiny at f = 1 rendered 0, 64 x tiny at f = 4)
+                              ("preintegrated", 4 * tiny, 1, False), ("preintegrated", 64 * tiny, 1, False),
+                              ("preintegrated", 64 * tiny, 4, False), ("preintegrated", tiny, 4, True)]:
         top, said = _flush_render(scene, a, order=order, samples_per_voxel=f)
         assert (top == 0.0) == zero, (order, a, f, top)
         if a and zero:

@@ -17,14 +17,19 @@ with :math:`s(u) = s_f + u(s_b - s_f)`. The table holds
 :math:`(s_f, s_b)` over the data's value range and is looked up bilinearly.
 
 **Construction** (in Dr.Jit, float32): for a linear or window TF each entry's
-[0, 1] is cut at M = 64 uniform points and where the value crosses one of the
-TF's breaks (control points, a window's ends), so alpha and colour are affine
-on every piece (their ends extrapolated from the piece's quarter points, which
-lie inside it). A piece's optical depth is in closed form (the mean of
-:math:`-\ln w` for w = 1 - alpha linear, :func:`_mean_neg_log1m`); its colour
-by parts, :math:`e^{-\tau_a} c_a - e^{-\tau_b} c_b + (c_b - c_a) S`, with S
-the mean transmittance over the piece by 4-point Gauss-Legendre
-(:func:`_mean_transmittance`). Before (64 midpoint sub-segments, still used
+[0, 1] is cut where the value crosses one of the TF's breaks (control points,
+a window's ends), so alpha and colour are affine on every piece (their ends
+extrapolated from the piece's quarter points, which lie inside it; a window's
+constant), and a linear TF's pieces into sub-pieces of optical depth at most
+1 (:func:`_build_table_linear`). A piece's optical depth is in closed form
+(the mean of :math:`-\ln w` for w = 1 - alpha linear, :func:`_mean_neg_log1m`);
+its colour by parts, :math:`e^{-\tau_a} c_a - e^{-\tau_b} c_b + (c_b - c_a) S`,
+with S the mean transmittance over the piece, by 4-point Gauss-Legendre at
+closed-form depths (:func:`_linear_weights`; a window's in closed form).
+review66 cut a linear TF's entries at 64 uniform points besides: 2 to 3.5
+times the build time of review62's 64 midpoints; per piece, 10 to 12 times
+faster than review66 and as accurate or more (review72; BENCHMARKS.md).
+Before (64 midpoint sub-segments, still used
 for other TFs, e.g. a differentiated one's arrays) the table was first order
 where a sub-segment held a steep ramp or turned opaque, and a control point
 rounded to a sub-segment's wrong side bent it: measured against the float64
@@ -70,9 +75,129 @@ def build_tables(tf, lo: float, hi: float, n: int, length_over_h: float, substep
     n * n, row-major; at most 1e30), of which its alpha is ``one_minus_exp``."""
     from rcq.optics.transfer import LinearTF, WindowTF
 
-    if type(tf) in (LinearTF, WindowTF):
+    if type(tf) is LinearTF:
+        return _build_table_linear(tf, lo, hi, n, length_over_h, substeps)
+    if type(tf) is WindowTF:
         return _build_table_pieces(tf, lo, hi, n, length_over_h, substeps)
     return _build_table_midpoint(tf, lo, hi, n, length_over_h, substeps)
+
+
+#: The largest optical depth of a sub-piece of :func:`_build_table_linear` (its 4-point Gauss-Legendre S)
+PIECE_DEPTH = 1.0
+#: The depth past which :func:`_build_table_linear` takes whole affine pieces (their colour is below e^-25)
+DEPTH_DONE = 25.0
+
+
+@dr.syntax
+def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
+    r""":func:`build_table` for a linear TF: each entry's [0, 1] is cut where the value crosses a control point
+    (alpha and colour affine between), and each such affine piece into sub-pieces of optical depth at most
+    :data:`PIECE_DEPTH` (their width from the piece's largest extinction, the larger of its control points'
+    :math:`-\ln(1 - \alpha)`; at least 1/M wide), up to a depth of :data:`DEPTH_DONE`, beyond which each
+    affine piece is taken whole (its optical depth exact, its colour weighted below e^-25). A sub-piece's
+    depth is in closed form (:func:`_mean_neg_log1m`), its colour by parts with the weights of
+    :func:`_linear_weights` (4-point Gauss-Legendre of the transmittance, exact in its limit of small depth).
+    review66 took 64 uniform cuts per entry (and the small-depth weights of a constant extinction, first
+    order where a cut held a steep ramp): 2 to 3.5 times review62's build time."""
+    idx, s_f, s_b = _entries(lo, hi, n)
+    d = s_b - s_f
+    classify = tf.eval
+    x = tf.points[:, 0].astype(np.float32)
+    K = len(x)
+    X = mi.Float(x)
+    # the largest extinction on each interval q of the sorted breaks (q = 0: below the first, K: above the last)
+    a_pts = np.clip(tf.points[:, 4], 0.0, 1.0)
+    a_max = np.maximum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
+    with np.errstate(divide="ignore"):
+        kappa = np.where(a_max >= 1.0, np.inf, -np.log1p(-a_max))
+    lam = dr.opaque(mi.Float, length_over_h)
+    # the widest sub-piece on each interval: PIECE_DEPTH / (lam kappa), at least 1/M (an opaque interval: 1/M)
+    width_q = np.where(kappa > 0.0, PIECE_DEPTH / (float(length_over_h) * np.where(kappa > 0, kappa, 1.0)), 1.0)
+    WQ = mi.Float(np.clip(np.nan_to_num(width_q, nan=1.0 / substeps), 1.0 / substeps, 1.0).astype(np.float32))
+    first, end = _substeps_to_take(tf, s_f, s_b, substeps)
+    u = mi.Float(first) * (1.0 / substeps)
+    u_end = mi.Float(end) * (1.0 / substeps)
+    ib = dr.select(d == 0.0, mi.UInt32(K), mi.UInt32(0))  # the next break in ray order (none: a constant entry)
+    rising = d > 0.0
+    tau = dr.zeros(mi.Float, n * n)
+    T = dr.full(mi.Float, 1.0, n * n)
+    C = dr.zeros(mi.Color3f, n * n)
+    while u < u_end:
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
+        q = dr.select(rising, ib, K - ib)  # the interval of [u, u_brk]
+        # a constant entry is one piece (w_a + w_b = 1 - e^-x exactly, whatever S), as is every piece past
+        # DEPTH_DONE
+        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
+        u_next = dr.maximum(dr.minimum(dr.minimum(u + wq, u_brk), u_end), u)
+        c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
+        c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
+        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+        a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+        # a constant entry's opacity as the TF gives it (1.5 a - 0.5 a rounds: 1 - alpha, all that counts
+        # near 1, moved by an ulp of alpha)
+        a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
+        width = u_next - u
+        mean = _mean_neg_log1m(a_a, a_b)
+        dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
+        w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
+        C += T * (scale * (w_a * c_a + w_b * c_b))
+        T *= e
+        tau += dtau
+        ib = dr.select(u_brk <= u_next, ib + 1, ib)
+        u = u_next
+    tau = mi.Float(dr.minimum(tau, 1e30))
+    return _tensor(idx, n, C, one_minus_exp(tau)), tau
+
+
+def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4):
+    r"""``(w_a, w_b, scale, e^{-x})``: a piece of optical depth x = ``lw * mean`` whose opacity runs linearly
+    from ``a_a`` to ``a_b`` (``lw`` its length in opacity units, ``mean`` that of :math:`-\ln(1 - \alpha)`,
+    :func:`_mean_neg_log1m`) and colour from c_a to c_b adds :math:`T\,\mathrm{scale}\,(w_a c_a + w_b
+    c_b)`: by parts (:func:`_piece_weights`), :math:`w_a = 1 - S = \overline{1 - e^{-\tau(t)}}` and
+    :math:`w_b = S - e^{-x} = \overline{e^{-\tau(t)}(1 - e^{-(x - \tau(t))})}`, the means by 4-point
+    Gauss-Legendre at the nodes' closed-form depths :math:`\tau(t)` (below), each term by ``one_minus_exp``:
+    neither cancels at small x, and the extinction's variation across the piece is kept (the series of
+    :func:`_piece_weights` took it constant: first order where a piece holds a steep ramp). Below x = 1e-2,
+    scale = x and the weights over x, with :math:`\rho = \tau(t)/x` (``tg / mean``) and :math:`(1 - e^{-y})/y
+    = 1 - y/2 + y^2/6 - y^3/24` (omitted terms below :math:`10^{-10}`): :math:`\overline{\rho\,g(x\rho)}`
+    and :math:`\overline{e^{-\tau}(1 - \rho)\,g(x(1 - \rho))}`, so that a depth near float32's smallest
+    normal is not multiplied into a flushed subnormal (as :func:`_piece_weights`' scale). Where
+    :math:`e^{-\tau(t)} = 0` (opaque) the node adds nothing to w_b (not :math:`0 \cdot (1 - e^{-(\infty -
+    \infty)})`, NaN)."""
+    xs, ws = np.polynomial.legendre.leggauss(nodes)
+    aa, ab = dr.clip(a_a, 0.0, 1.0), dr.clip(a_b, 0.0, 1.0)
+    wa = 1.0 - aa
+    dw = aa - ab  # w_b - w_a
+    lw = mi.Float(lw)
+    xla = dr.select(wa > 0.0, wa * dr.log(dr.select(wa > 0.0, wa, 1.0)), 0.0)
+    small = x < 1e-2
+    inv_mean = dr.select(mean > 0.0, dr.rcp(dr.select(mean > 0.0, mean, 1.0)), 0.0)
+    g = lambda y: dr.fma(y, dr.fma(y, dr.fma(y, -1.0 / 24.0, 1.0 / 6.0), -0.5), 1.0)  # noqa: E731
+    W_a, W_b = mi.Float(0.0), mi.Float(0.0)
+    for xg, wg in zip((0.5 * (xs + 1.0)).tolist(), (0.5 * ws).tolist(), strict=True):
+        wt = dr.fma(xg, dw, wa)
+        m = wa + 0.5 * xg * dw
+        r = dr.select(m > 0.0, 0.5 * xg * dw / dr.select(m > 0.0, m, 1.0), 0.0)
+        near = dr.abs(r) < 0.1
+        arg = dr.select(near, m, wt)
+        lg = dr.log(dr.select(arg > 0.0, arg, 1.0))
+        r2 = r * r
+        # near: the mean of -ln w over [0, t] by its series about the mean m; small opacities through
+        # neg_log1m (-ln m loses them where m rounds near 1)
+        t_near = xg * (dr.select(aa + 0.5 * xg * (ab - aa) < 0.0625, neg_log1m(aa + 0.5 * xg * (ab - aa)), -lg)
+                       + r2 * (1.0 / 6.0 + r2 / 20.0))
+        xlt = dr.select(wt > 0.0, wt * lg, 0.0)
+        t_far = xg - (xlt - xla) / dr.select(near, 1.0, dw)
+        tg = dr.select(near, dr.select(m > 0.0, t_near, dr.inf), t_far)
+        tau_g = dr.select(lw > 0.0, lw * tg, 0.0)
+        eg = dr.exp(-tau_g)
+        rho = dr.select(inv_mean > 0.0, dr.clip(tg * inv_mean, 0.0, 1.0), 0.0)  # (opaque throughout: inf * 0)
+        w_a = dr.select(small, rho * g(x * rho), one_minus_exp(tau_g))
+        w_b = dr.select(small, (1.0 - rho) * g(x * (1.0 - rho)), one_minus_exp(x - tau_g))
+        W_a += wg * w_a
+        W_b += dr.select(eg > 0.0, wg * eg * w_b, 0.0)
+    return W_a, W_b, dr.select(small, x, 1.0), dr.exp(-x)
 
 
 def _entries(lo: float, hi: float, n: int):
@@ -96,16 +221,14 @@ def _tensor(idx, n: int, C, alpha):
 
 @dr.syntax
 def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
-    """:func:`build_table` for a linear or window TF: the pieces between the uniform cuts and the TF's
-    breaks, each in closed form (see the module docstring)."""
-    from rcq.optics.transfer import WindowTF
-
+    """:func:`build_table` for a window TF: the pieces between the uniform cuts (:func:`piece_cuts`) and the
+    window's ends, on each of which opacity and colour are constant, in closed form (see the module
+    docstring)."""
     idx, s_f, s_b = _entries(lo, hi, n)
     d = s_b - s_f
     classify = tf.eval  # a callable: the TF dataclass itself must not enter the loop
-    window = type(tf) is WindowTF
-    # the TF's breaks (float32, as its eval compares with them), where alpha and colour stop being affine
-    x = (np.array([tf.lo, tf.hi]) if window else tf.points[:, 0]).astype(np.float32)
+    # the window's ends (float32, as its eval compares with them), where alpha and colour jump
+    x = np.array([tf.lo, tf.hi]).astype(np.float32)
     K = len(x)
     X = mi.Float(x)
     lam = dr.opaque(mi.Float, length_over_h)
@@ -125,24 +248,16 @@ def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, 
         xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
         u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
         u_next = dr.maximum(dr.minimum(dr.minimum(u_cut, u_brk), u_end), u)
-        # the piece's ends from its quarter points (inside it: a steep TF's value at a break, rounded to the
-        # wrong side, would bend a whole piece), extrapolated: alpha and colour are affine on the piece
-        c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
-        if dr.hint(window, mode='scalar'):  # constant on the piece: its value (1.5 a - 0.5 a rounds: an opacity
-            # 0.9999's 1 - alpha was 6e-4 off, its depth 6.5e-5)
-            c_a, c_b, a_a, a_b = c1, c1, a1, a1
-        else:
-            c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
-            c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-            a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+        # the piece's value at its quarter point (inside it: the window's value at an end, rounded to the
+        # wrong side, would take the other side's); opacity and colour are constant on the piece (review66
+        # extrapolated them from two quarter points: 1.5 a - 0.5 a rounds, and an opacity 0.9999's 1 - alpha
+        # was 6e-4 off, its depth 6.5e-5)
+        c_a, a_a = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
         width = u_next - u
-        dtau = dr.select(width > 0.0, lam * width * _mean_neg_log1m(a_a, a_b), 0.0)
-        if dr.hint(window, mode='scalar'):  # opacity constant on the piece: S = (1 - e^{-x})/x
-            S = (1.0 - dr.exp(-dtau)) / dr.select(dtau > 0.0, dtau, 1.0)
-        else:
-            S = _mean_transmittance(lam * width, a_a, a_b)
+        dtau = dr.select(width > 0.0, lam * width * _mean_neg_log1m(a_a, a_a), 0.0)
+        S = (1.0 - dr.exp(-dtau)) / dr.select(dtau > 0.0, dtau, 1.0)  # opacity constant: S = (1 - e^{-x})/x
         w_a, w_b, scale, e = _piece_weights(dtau, S)
-        C += T * (scale * (w_a * c_a + w_b * c_b))
+        C += T * (scale * (w_a * c_a + w_b * c_a))
         T *= e
         tau += dtau
         k = dr.select(u_cut <= u_next, k + 1, k)
@@ -160,9 +275,8 @@ def piece_cuts(tf, substeps: int = 64) -> int:
     :func:`_piece_weights` (exact for a constant extinction, the small-x series included) are exact: the
     uniform cuts add nothing there but float32 rounding, and one cut suffices (measured against 64: within
     5.4e-7 on the tests' windows at lengths 0.25 to 10 opacity units, 1.5 to 3 times faster; session 14).
-    A linear TF keeps all of them: its extinction varies across a piece, where the small-x weights (which
-    take it constant) and the Gauss-Legendre S are accurate only on short pieces (one cut gave 1.3e-3 against
-    the float64 twin where 64 give 1.6e-5)."""
+    Any other TF: all of them (a linear TF's table, :func:`_build_table_linear`, cuts each affine piece by its
+    own optical depth instead, down to 1/M wide)."""
     from rcq.optics.transfer import WindowTF
 
     return 1 if type(tf) is WindowTF else substeps
@@ -187,39 +301,9 @@ def _mean_neg_log1m(a_a, a_b):
     return dr.select(s <= 0.0, dr.inf, dr.select(dr.abs(r) < 0.1, series, direct))
 
 
-def _mean_transmittance(lw, a_a, a_b, nodes: int = 4):
-    r"""S, the mean of :math:`e^{-\tau(t)}/e^{-\tau(0)}` over a piece (t in [0, 1]) whose opacity runs
-    linearly from ``a_a`` to ``a_b``, ``lw`` its length in opacity units, by Gauss-Legendre in float32 (S
-    enters the colour only, where :func:`_piece_weights` takes it: above an optical depth of 1e-2). With w
-    = 1 - alpha, :math:`\tau(t) = lw\,(t - (w_t\ln w_t - w_a\ln w_a)/(w_b - w_a))`; where the ends nearly
-    agree (:math:`|w_t - w_a| < 0.1 (w_a + w_t)`), :math:`lw\,t\,(-\ln m + r^2/6 + r^4/20)` with the mean m
-    of w over [0, t] and r their half difference over m (one logarithm a node either way)."""
-    x, w = np.polynomial.legendre.leggauss(nodes)
-    aa, ab = dr.clip(a_a, 0.0, 1.0), dr.clip(a_b, 0.0, 1.0)
-    wa = 1.0 - aa
-    dw = aa - ab  # w_b - w_a
-    lw = mi.Float(lw)
-    xla = dr.select(wa > 0.0, wa * dr.log(dr.select(wa > 0.0, wa, 1.0)), 0.0)
-    S = mi.Float(0.0)
-    for xg, wg in zip((0.5 * (x + 1.0)).tolist(), (0.5 * w).tolist(), strict=True):
-        wt = dr.fma(xg, dw, wa)
-        m = wa + 0.5 * xg * dw
-        r = dr.select(m > 0.0, 0.5 * xg * dw / dr.select(m > 0.0, m, 1.0), 0.0)
-        near = dr.abs(r) < 0.1
-        arg = dr.select(near, m, wt)
-        lg = dr.log(dr.select(arg > 0.0, arg, 1.0))
-        r2 = r * r
-        t_near = xg * (-lg + r2 * (1.0 / 6.0 + r2 / 20.0))
-        xlt = dr.select(wt > 0.0, wt * lg, 0.0)
-        t_far = xg - (xlt - xla) / dr.select(near, 1.0, dw)
-        tau = dr.select(near, dr.select(m > 0.0, t_near, dr.inf), t_far)
-        S += wg * dr.exp(-dr.select(lw > 0.0, lw * tau, 0.0))
-    return S
-
-
 def _piece_weights(x, S):
-    r"""``(w_a, w_b, scale, e^{-x})``: a piece of optical depth x, mean transmittance S
-    (:func:`_mean_transmittance`) and colour linear from c_a to c_b adds :math:`T\,\mathrm{scale}\,(w_a c_a
+    r"""``(w_a, w_b, scale, e^{-x})``: a piece of optical depth x, mean transmittance S and colour linear
+    from c_a to c_b adds :math:`T\,\mathrm{scale}\,(w_a c_a
     + w_b c_b)`: by parts, :math:`\int_0^1 e^{-\tau}\tau' c\,dt = c_a - e^{-x} c_b + (c_b - c_a) S`, so
     :math:`w_a = 1 - S`, :math:`w_b = S - e^{-x}` (scale 1). Below x = 1e-2, where those cancel, optical
     depth linear across the piece (S = (1 - e^{-x})/x) and the weights' series to :math:`x^3` over x
