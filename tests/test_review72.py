@@ -88,3 +88,48 @@ def test_short_segments_through_dense_random_data_agree_with_the_twin(name, tf, 
     C_ref, T_ref = march_ref(grid, opts, o, d)
     assert T_ref.mean() > 0.05, name  # the rays are not all opaque
     assert np.abs(T - T_ref).max() < tol and np.abs(C - C_ref).max() < tol, (name, np.abs(T - T_ref).max())
+
+
+STEEP = np.array([[0, 1, 0, 0, 0], [0.5, 1, 0, 0, 0], [0.5 + 1e-6, 0, 1, 0, 0.9], [1, 0, 1, 0, 0.9]], float)
+
+
+def _random_tf_and_length(seed, k):
+    """review66's random TF and step draws (its ``_random_tf``, then the length 10^U(-2, 3)), the k-th of them."""
+    rng = np.random.default_rng(seed)
+    for _ in range(k + 1):
+        x = np.unique(np.r_[0.0, np.sort(rng.uniform(0, 1, rng.integers(1, 6))), 1.0])
+        pts = np.hstack([x[:, None], rng.uniform(0, 1, (len(x), 4))])
+        lam = float(10 ** rng.uniform(-2, 3))
+    return pts, lam
+
+
+RANDOM, RANDOM_LAM = _random_tf_and_length(66, 1)
+
+
+@pytest.mark.parametrize("name, pts, lam, tol", [
+    ("4-point TF, f = 1", PLAIN, 1.0, 6e-6),
+    ("4-point TF, f = 8", PLAIN, 0.125, 2e-6),
+    ("4-point TF, opacity unit h/100", PLAIN, 100.0, 6e-6),
+    ("steep ramp, f = 0.5", STEEP, 2.0, 4e-6),
+    ("random TF", RANDOM, RANDOM_LAM, 1e-5),
+])
+def test_a_linear_tfs_table_agrees_with_the_twin_to_a_few_1e6(name, pts, lam, tol):
+    """Every entry of a 32^2 table (values 0 .. 1, a step of lam opacity units) against `preintegral_ref`.
+    review66's table cut each entry at 64 uniform points, and a cut of optical depth below 1e-2 took its
+    colour by a series that holds the extinction constant across it (first order where the opacity varies
+    across it): measured max |C - C_ref| 2.0e-5 (4-point TF, f = 1), 7.5e-6 (f = 8), 7.1e-5 (unit h/100),
+    1.3e-5 (the steep ramp), up to 6.3e-4 (a random TF). Now each affine piece is cut by its own depth (at
+    most 1 a sub-piece) and the colour weights are Gauss-Legendre means of one_minus_exp at the nodes'
+    closed-form depths, exact in the small-depth limit: 2.4e-6, 3.9e-7, 1.8e-6, 1.1e-6, 2.1e-6 (and 5 to 12
+    times faster to build, BENCHMARKS.md "review72")."""
+    from rcq.march.march_ref import preintegral_ref
+    from rcq.volume.preintegrate import build_table
+
+    n = 32
+    tf = LinearTF(pts)
+    T = np.array(build_table(tf, 0.0, 1.0, n, lam), np.float64).reshape(-1, 4)
+    v = np.arange(n) / (n - 1)
+    C, A = preintegral_ref(tf, np.repeat(v, n), np.tile(v, n), lam)
+    assert A.max() > 0.05
+    err_c, err_a = np.abs(T[:, :3] - C).max(), np.abs(T[:, 3] - A).max()
+    assert err_c < tol and err_a < 2e-6, (name, err_c, err_a)
