@@ -133,3 +133,34 @@ def test_a_linear_tfs_table_agrees_with_the_twin_to_a_few_1e6(name, pts, lam, to
     assert A.max() > 0.05
     err_c, err_a = np.abs(T[:, :3] - C).max(), np.abs(T[:, 3] - A).max()
     assert err_c < tol and err_a < 2e-6, (name, err_c, err_a)
+
+
+def test_a_dense_blocks_silhouette_rendered_preintegrated_is_posts():
+    """A user renders a block of material (value 0.42 throughout a 16^3 grid, turned 35 and 25 degrees) through
+    an iso window [0.4, 0.45] of opacity 0.9999 per voxel, pre-integrated at f = 0.5, against post at f = 64
+    (converged: the value is constant, so each ray's transmittance is (1 - 0.9999)^(chord / h) in both). Rays
+    near the silhouette cross a corner or an edge: one segment, shorter than the step. Before, every such
+    segment was opaque (a whole step's depth is 18.4, its float32 opacity 1): at 24^2, 4 spp, 26 of the 286
+    pixels the block covers were more than 1/255 too bright, up to 0.30 (red 0.75 against 0.446). Now none,
+    within 1.8e-7."""
+    from tests.conftest import grid_scene
+
+    sensor = {"type": "orthographic",
+              "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
+              @ mi.ScalarTransform4f().scale([1.9, 1.9, 1]),
+              "film": {"type": "hdrfilm", "width": 24, "height": 24, "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": 4}}
+    rot = mi.ScalarTransform4f().rotate([0, 1, 0], 35) @ mi.ScalarTransform4f().rotate([1, 0, 0], 25)
+    tf = {"type": "raycast", "tf": "window", "tf_lo": 0.4, "tf_hi": 0.45, "tf_alpha": 0.9999, "tf_color": "1 0.5 0.2",
+          "termination": 0.0}
+    data = np.full((16, 16, 16), 0.42, np.float32)
+
+    def render(**kw):
+        scene = mi.load_dict(grid_scene(data, integrator={**tf, **kw}, sensor=sensor, to_world=rot))
+        return np.array(mi.render(scene, seed=1), np.float64)[..., :3]
+
+    post = render(order="post", samples_per_voxel=64.0)
+    pre = render(order="preintegrated", samples_per_voxel=0.5)
+    assert (post.max(axis=-1) > 0.0).sum() > 200  # the block covers the frame's middle
+    diff = np.abs(pre - post).max(axis=-1)
+    assert diff.max() < 1e-4, (int((diff > 1 / 255).sum()), diff.max())
