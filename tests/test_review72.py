@@ -164,3 +164,22 @@ def test_a_dense_blocks_silhouette_rendered_preintegrated_is_posts():
     assert (post.max(axis=-1) > 0.0).sum() > 200  # the block covers the frame's middle
     diff = np.abs(pre - post).max(axis=-1)
     assert diff.max() < 1e-4, (int((diff > 1 / 255).sum()), diff.max())
+
+
+def test_fixed_point_without_opacity_correction_still_marches():
+    """review72 hands each segment's optical depth to the fixed-point opacity (for pre-integrated partial
+    segments); its first version called the uncorrected rule (every sample a whole voxel's opacity) with it
+    too, which took three arguments: fixed point with opacity_correction=false raised TypeError inside the
+    loop. Kernel against twin, 12 bits, a 4-point TF (opacities up to 0.18), 50 random rays: within 8 codes
+    (measured 2.1)."""
+    rng = np.random.default_rng(72)
+    grid = _grid(rng.uniform(0, 1, (12, 12, 12)))
+    o = rng.normal(size=(50, 3))
+    o = 3.0 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = rng.uniform(-0.6, 0.6, (50, 3)) - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    opts = RaycastOptions(tf=LinearTF(PLAIN * [1, 1, 1, 1, 0.2]), termination=0.0, accumulation_bits=12,
+                          opacity_correction=False, samples_per_voxel=0.5)
+    C, T = _march(grid, opts, o, d)
+    C_ref, T_ref = march_ref(grid, opts, o, d)
+    assert T_ref.max() > 0.05 and np.abs(T - T_ref).max() < 2.0**-9 and np.abs(C - C_ref).max() < 2.0**-9

@@ -99,7 +99,7 @@ def _segment_alpha(opts: RaycastOptions, dt, h: float, offset, n, jittered: bool
         r_whole = 1.0 / opts.samples_per_voxel if u == h else (h / opts.samples_per_voxel) / u
         r_whole, inv_length = dr.opaque(F64, r_whole), dr.opaque(F64, 1.0 / u)
     else:
-        return lambda alpha, j, length: alpha  # every sample weighs one voxel length: r = 1
+        return lambda alpha, j, length, tau=None: alpha  # every sample weighs one voxel length: r = 1
 
     def sample_alpha(alpha, j, length, tau=None):
         if alpha is None:  # physical mode: only tau

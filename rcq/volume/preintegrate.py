@@ -497,7 +497,8 @@ def auto_resolution(tf, lo: float, hi: float) -> int:
     interval) varies over the feature's width, and bilinear interpolation
     needs several entries there. The feature: the window's width, or the
     smallest spacing of control points inside the data range. Rounded up to
-    a power of two, clamped to 256 .. 4096 (at 4096 the table is 256 MiB).
+    a power of two, clamped to 256 .. 4096 (at 4096 the table is 256 MiB; 320 MiB with the entries'
+    depths, kept where an entry's opacity reaches 0.5).
     """
     span = max(hi - lo, 1e-12)
     if tf.kind == "window":
