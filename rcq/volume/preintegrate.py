@@ -14,7 +14,9 @@ opacity-weighted colour, self-attenuation included, are
 
 with :math:`s(u) = s_f + u(s_b - s_f)`. The table holds
 :math:`(C_r, C_g, C_b, \alpha = 1 - e^{-\tau})` on an N x N grid of
-:math:`(s_f, s_b)` over the data's value range and is looked up bilinearly.
+:math:`(s_f, s_b)` over the data's value range and is looked up bilinearly;
+where some entry's opacity reaches 1/2, a second N x N texture holds the
+entries' :math:`\tau` (for partial segments, below).
 
 **Construction** (in Dr.Jit, float32): for a linear or window TF each entry's
 [0, 1] is cut where the value crosses one of the TF's breaks (control points,
