@@ -14,17 +14,24 @@ opacity-weighted colour, self-attenuation included, are
 
 with :math:`s(u) = s_f + u(s_b - s_f)`. The table holds
 :math:`(C_r, C_g, C_b, \alpha = 1 - e^{-\tau})` on an N x N grid of
-:math:`(s_f, s_b)` over the data's value range and is looked up bilinearly.
+:math:`(s_f, s_b)` over the data's value range and is looked up bilinearly;
+where some entry's opacity reaches 1/2, a second N x N texture holds the
+entries' :math:`\tau` (for partial segments, below).
 
 **Construction** (in Dr.Jit, float32): for a linear or window TF each entry's
-[0, 1] is cut at M = 64 uniform points and where the value crosses one of the
-TF's breaks (control points, a window's ends), so alpha and colour are affine
-on every piece (their ends extrapolated from the piece's quarter points, which
-lie inside it). A piece's optical depth is in closed form (the mean of
-:math:`-\ln w` for w = 1 - alpha linear, :func:`_mean_neg_log1m`); its colour
-by parts, :math:`e^{-\tau_a} c_a - e^{-\tau_b} c_b + (c_b - c_a) S`, with S
-the mean transmittance over the piece by 4-point Gauss-Legendre
-(:func:`_mean_transmittance`). Before (64 midpoint sub-segments, still used
+[0, 1] is cut where the value crosses one of the TF's breaks (control points,
+a window's ends), so alpha and colour are affine on every piece (their ends
+extrapolated from the piece's quarter points, which lie inside it; a window's
+constant), and a linear TF's pieces into sub-pieces of optical depth at most
+1 (:func:`_build_table_linear`). A piece's optical depth is in closed form
+(the mean of :math:`-\ln w` for w = 1 - alpha linear, :func:`_mean_neg_log1m`);
+its colour by parts, :math:`e^{-\tau_a} c_a - e^{-\tau_b} c_b + (c_b - c_a) S`,
+with S the mean transmittance over the piece, by 4-point Gauss-Legendre at
+closed-form depths (:func:`_linear_weights`; a window's in closed form).
+review66 cut a linear TF's entries at 64 uniform points besides: 2 to 3.5
+times the build time of review62's 64 midpoints; per piece, 10 to 12 times
+faster than review66 and as accurate or more (review72; BENCHMARKS.md).
+Before (64 midpoint sub-segments, still used
 for other TFs, e.g. a differentiated one's arrays) the table was first order
 where a sub-segment held a steep ramp or turned opaque, and a control point
 rounded to a sub-segment's wrong side bent it: measured against the float64
@@ -37,7 +44,13 @@ only when the TF, the step or the resolution changes.
 Segments shorter than the step (the last one, and the first with jitter)
 are not in the table: they take the entry of their own end values (a whole
 step's) with its optical depth scaled by their length over the step (exact
-for a constant value; :mod:`rcq.march.march`). The float64 twin of the
+for a constant value; :mod:`rcq.march.march`). That depth is read from the
+entries' own optical depths where the entry is nearly opaque
+(:meth:`PreintegrationTable.partial_depth`): the float32 alpha is 1 from a
+depth of 16.6 on, and such a segment, a hundredth of a step long, was opaque
+where its opacity is 0.17. A window's pieces take its constant opacity and
+colour as they are (their quarter points' extrapolation moved 1 - alpha by an
+ulp of alpha: 6e-4 relatively at alpha = 0.9999). The float64 twin of the
 table and of the march is :mod:`rcq.march.march_ref` (its own
 pre-integration, :func:`~rcq.march.march_ref.preintegral_ref`).
 """
@@ -56,11 +69,137 @@ from rcq.optics.opacity import neg_log1m, one_minus_exp
 
 def build_table(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
     """(n, n, 4) TensorXf: (C_r, C_g, C_b, alpha) for s_f (rows) x s_b (columns)."""
+    return build_tables(tf, lo, hi, n, length_over_h, substeps)[0]
+
+
+def build_tables(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
+    """``(table, tau)``: :func:`build_table`'s (n, n, 4) TensorXf and the entries' optical depths (``mi.Float``,
+    n * n, row-major; at most 1e30), of which its alpha is ``one_minus_exp``."""
     from rcq.optics.transfer import LinearTF, WindowTF
 
-    if type(tf) in (LinearTF, WindowTF):
+    if type(tf) is LinearTF:
+        return _build_table_linear(tf, lo, hi, n, length_over_h, substeps)
+    if type(tf) is WindowTF:
         return _build_table_pieces(tf, lo, hi, n, length_over_h, substeps)
     return _build_table_midpoint(tf, lo, hi, n, length_over_h, substeps)
+
+
+#: The largest optical depth of a sub-piece of :func:`_build_table_linear` (its 4-point Gauss-Legendre S)
+PIECE_DEPTH = 1.0
+#: The depth past which :func:`_build_table_linear` takes whole affine pieces (their colour is below e^-25)
+DEPTH_DONE = 25.0
+
+
+@dr.syntax
+def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
+    r""":func:`build_table` for a linear TF: each entry's [0, 1] is cut where the value crosses a control point
+    (alpha and colour affine between), and each such affine piece into sub-pieces of optical depth at most
+    :data:`PIECE_DEPTH` (their width from the piece's largest extinction, the larger of its control points'
+    :math:`-\ln(1 - \alpha)`; at least 1/M wide), up to a depth of :data:`DEPTH_DONE`, beyond which each
+    affine piece is taken whole (its optical depth exact, its colour weighted below e^-25). A sub-piece's
+    depth is in closed form (:func:`_mean_neg_log1m`), its colour by parts with the weights of
+    :func:`_linear_weights` (4-point Gauss-Legendre of the transmittance, exact in its limit of small depth).
+    review66 took 64 uniform cuts per entry (and the small-depth weights of a constant extinction, first
+    order where a cut held a steep ramp): 2 to 3.5 times review62's build time."""
+    idx, s_f, s_b = _entries(lo, hi, n)
+    d = s_b - s_f
+    classify = tf.eval
+    x = tf.points[:, 0].astype(np.float32)
+    K = len(x)
+    X = mi.Float(x)
+    # the largest extinction on each interval q of the sorted breaks (q = 0: below the first, K: above the last)
+    a_pts = np.clip(tf.points[:, 4], 0.0, 1.0)
+    a_max = np.maximum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
+    with np.errstate(divide="ignore"):
+        kappa = np.where(a_max >= 1.0, np.inf, -np.log1p(-a_max))
+    lam = dr.opaque(mi.Float, length_over_h)
+    # the widest sub-piece on each interval: PIECE_DEPTH / (lam kappa), at least 1/M (an opaque interval: 1/M)
+    width_q = np.where(kappa > 0.0, PIECE_DEPTH / (float(length_over_h) * np.where(kappa > 0, kappa, 1.0)), 1.0)
+    WQ = mi.Float(np.clip(np.nan_to_num(width_q, nan=1.0 / substeps), 1.0 / substeps, 1.0).astype(np.float32))
+    first, end = _substeps_to_take(tf, s_f, s_b, substeps)
+    u = mi.Float(first) * (1.0 / substeps)
+    u_end = mi.Float(end) * (1.0 / substeps)
+    ib = dr.select(d == 0.0, mi.UInt32(K), mi.UInt32(0))  # the next break in ray order (none: a constant entry)
+    rising = d > 0.0
+    tau = dr.zeros(mi.Float, n * n)
+    T = dr.full(mi.Float, 1.0, n * n)
+    C = dr.zeros(mi.Color3f, n * n)
+    while u < u_end:
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
+        q = dr.select(rising, ib, K - ib)  # the interval of [u, u_brk]
+        # a constant entry is one piece (w_a + w_b = 1 - e^-x exactly, whatever S), as is every piece past
+        # DEPTH_DONE
+        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
+        u_next = dr.maximum(dr.minimum(dr.minimum(u + wq, u_brk), u_end), u)
+        c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
+        c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
+        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+        a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+        # a constant entry's opacity as the TF gives it (1.5 a - 0.5 a rounds: 1 - alpha, all that counts
+        # near 1, moved by an ulp of alpha)
+        a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
+        width = u_next - u
+        mean = _mean_neg_log1m(a_a, a_b)
+        dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
+        w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
+        C += T * (scale * (w_a * c_a + w_b * c_b))
+        T *= e
+        tau += dtau
+        ib = dr.select(u_brk <= u_next, ib + 1, ib)
+        u = u_next
+    tau = mi.Float(dr.minimum(tau, 1e30))
+    return _tensor(idx, n, C, one_minus_exp(tau)), tau
+
+
+def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4):
+    r"""``(w_a, w_b, scale, e^{-x})``: a piece of optical depth x = ``lw * mean`` whose opacity runs linearly
+    from ``a_a`` to ``a_b`` (``lw`` its length in opacity units, ``mean`` that of :math:`-\ln(1 - \alpha)`,
+    :func:`_mean_neg_log1m`) and colour from c_a to c_b adds :math:`T\,\mathrm{scale}\,(w_a c_a + w_b
+    c_b)`: by parts (:func:`_piece_weights`), :math:`w_a = 1 - S = \overline{1 - e^{-\tau(t)}}` and
+    :math:`w_b = S - e^{-x} = \overline{e^{-\tau(t)}(1 - e^{-(x - \tau(t))})}`, the means by 4-point
+    Gauss-Legendre at the nodes' closed-form depths :math:`\tau(t)` (below), each term by ``one_minus_exp``:
+    neither cancels at small x, and the extinction's variation across the piece is kept (the series of
+    :func:`_piece_weights` took it constant: first order where a piece holds a steep ramp). Below x = 1e-2,
+    scale = x and the weights over x, with :math:`\rho = \tau(t)/x` (``tg / mean``) and :math:`(1 - e^{-y})/y
+    = 1 - y/2 + y^2/6 - y^3/24` (omitted terms below :math:`10^{-10}`): :math:`\overline{\rho\,g(x\rho)}`
+    and :math:`\overline{e^{-\tau}(1 - \rho)\,g(x(1 - \rho))}`, so that a depth near float32's smallest
+    normal is not multiplied into a flushed subnormal (as :func:`_piece_weights`' scale). Where
+    :math:`e^{-\tau(t)} = 0` (opaque) the node adds nothing to w_b (not :math:`0 \cdot (1 - e^{-(\infty -
+    \infty)})`, NaN)."""
+    xs, ws = np.polynomial.legendre.leggauss(nodes)
+    aa, ab = dr.clip(a_a, 0.0, 1.0), dr.clip(a_b, 0.0, 1.0)
+    wa = 1.0 - aa
+    dw = aa - ab  # w_b - w_a
+    lw = mi.Float(lw)
+    xla = dr.select(wa > 0.0, wa * dr.log(dr.select(wa > 0.0, wa, 1.0)), 0.0)
+    small = x < 1e-2
+    inv_mean = dr.select(mean > 0.0, dr.rcp(dr.select(mean > 0.0, mean, 1.0)), 0.0)
+    g = lambda y: dr.fma(y, dr.fma(y, dr.fma(y, -1.0 / 24.0, 1.0 / 6.0), -0.5), 1.0)  # noqa: E731
+    W_a, W_b = mi.Float(0.0), mi.Float(0.0)
+    for xg, wg in zip((0.5 * (xs + 1.0)).tolist(), (0.5 * ws).tolist(), strict=True):
+        wt = dr.fma(xg, dw, wa)
+        m = wa + 0.5 * xg * dw
+        r = dr.select(m > 0.0, 0.5 * xg * dw / dr.select(m > 0.0, m, 1.0), 0.0)
+        near = dr.abs(r) < 0.1
+        arg = dr.select(near, m, wt)
+        lg = dr.log(dr.select(arg > 0.0, arg, 1.0))
+        r2 = r * r
+        # near: the mean of -ln w over [0, t] by its series about the mean m; small opacities through
+        # neg_log1m (-ln m loses them where m rounds near 1)
+        t_near = xg * (dr.select(aa + 0.5 * xg * (ab - aa) < 0.0625, neg_log1m(aa + 0.5 * xg * (ab - aa)), -lg)
+                       + r2 * (1.0 / 6.0 + r2 / 20.0))
+        xlt = dr.select(wt > 0.0, wt * lg, 0.0)
+        t_far = xg - (xlt - xla) / dr.select(near, 1.0, dw)
+        tg = dr.select(near, dr.select(m > 0.0, t_near, dr.inf), t_far)
+        tau_g = dr.select(lw > 0.0, lw * tg, 0.0)
+        eg = dr.exp(-tau_g)
+        rho = dr.select(inv_mean > 0.0, dr.clip(tg * inv_mean, 0.0, 1.0), 0.0)  # (opaque throughout: inf * 0)
+        w_a = dr.select(small, rho * g(x * rho), one_minus_exp(tau_g))
+        w_b = dr.select(small, (1.0 - rho) * g(x * (1.0 - rho)), one_minus_exp(x - tau_g))
+        W_a += wg * w_a
+        W_b += dr.select(eg > 0.0, wg * eg * w_b, 0.0)
+    return W_a, W_b, dr.select(small, x, 1.0), dr.exp(-x)
 
 
 def _entries(lo: float, hi: float, n: int):
@@ -84,16 +223,14 @@ def _tensor(idx, n: int, C, alpha):
 
 @dr.syntax
 def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
-    """:func:`build_table` for a linear or window TF: the pieces between the uniform cuts and the TF's
-    breaks, each in closed form (see the module docstring)."""
-    from rcq.optics.transfer import WindowTF
-
+    """:func:`build_table` for a window TF: the pieces between the uniform cuts (:func:`piece_cuts`) and the
+    window's ends, on each of which opacity and colour are constant, in closed form (see the module
+    docstring)."""
     idx, s_f, s_b = _entries(lo, hi, n)
     d = s_b - s_f
     classify = tf.eval  # a callable: the TF dataclass itself must not enter the loop
-    window = type(tf) is WindowTF
-    # the TF's breaks (float32, as its eval compares with them), where alpha and colour stop being affine
-    x = (np.array([tf.lo, tf.hi]) if window else tf.points[:, 0]).astype(np.float32)
+    # the window's ends (float32, as its eval compares with them), where alpha and colour jump
+    x = np.array([tf.lo, tf.hi]).astype(np.float32)
     K = len(x)
     X = mi.Float(x)
     lam = dr.opaque(mi.Float, length_over_h)
@@ -113,26 +250,23 @@ def _build_table_pieces(tf, lo: float, hi: float, n: int, length_over_h: float, 
         xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
         u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
         u_next = dr.maximum(dr.minimum(dr.minimum(u_cut, u_brk), u_end), u)
-        # the piece's ends from its quarter points (inside it: a steep TF's value at a break, rounded to the
-        # wrong side, would bend a whole piece), extrapolated: alpha and colour are affine on the piece
-        c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
-        c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
-        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-        a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+        # the piece's value at its quarter point (inside it: the window's value at an end, rounded to the
+        # wrong side, would take the other side's); opacity and colour are constant on the piece (review66
+        # extrapolated them from two quarter points: 1.5 a - 0.5 a rounds, and an opacity 0.9999's 1 - alpha
+        # was 6e-4 off, its depth 6.5e-5)
+        c_a, a_a = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
         width = u_next - u
-        dtau = dr.select(width > 0.0, lam * width * _mean_neg_log1m(a_a, a_b), 0.0)
-        if dr.hint(window, mode='scalar'):  # opacity constant on the piece: S = (1 - e^{-x})/x
-            S = (1.0 - dr.exp(-dtau)) / dr.select(dtau > 0.0, dtau, 1.0)
-        else:
-            S = _mean_transmittance(lam * width, a_a, a_b)
+        dtau = dr.select(width > 0.0, lam * width * _mean_neg_log1m(a_a, a_a), 0.0)
+        S = (1.0 - dr.exp(-dtau)) / dr.select(dtau > 0.0, dtau, 1.0)  # opacity constant: S = (1 - e^{-x})/x
         w_a, w_b, scale, e = _piece_weights(dtau, S)
-        C += T * (scale * (w_a * c_a + w_b * c_b))
+        C += T * (scale * (w_a * c_a + w_b * c_a))
         T *= e
         tau += dtau
         k = dr.select(u_cut <= u_next, k + 1, k)
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
-    return _tensor(idx, n, C, one_minus_exp(mi.Float(dr.minimum(tau, 1e30))))
+    tau = mi.Float(dr.minimum(tau, 1e30))
+    return _tensor(idx, n, C, one_minus_exp(tau)), tau  # entry k = i n + j is lane k
 
 
 def piece_cuts(tf, substeps: int = 64) -> int:
@@ -143,9 +277,8 @@ def piece_cuts(tf, substeps: int = 64) -> int:
     :func:`_piece_weights` (exact for a constant extinction, the small-x series included) are exact: the
     uniform cuts add nothing there but float32 rounding, and one cut suffices (measured against 64: within
     5.4e-7 on the tests' windows at lengths 0.25 to 10 opacity units, 1.5 to 3 times faster; session 14).
-    A linear TF keeps all of them: its extinction varies across a piece, where the small-x weights (which
-    take it constant) and the Gauss-Legendre S are accurate only on short pieces (one cut gave 1.3e-3 against
-    the float64 twin where 64 give 1.6e-5)."""
+    Any other TF: all of them (a linear TF's table, :func:`_build_table_linear`, cuts each affine piece by its
+    own optical depth instead, down to 1/M wide)."""
     from rcq.optics.transfer import WindowTF
 
     return 1 if type(tf) is WindowTF else substeps
@@ -170,39 +303,9 @@ def _mean_neg_log1m(a_a, a_b):
     return dr.select(s <= 0.0, dr.inf, dr.select(dr.abs(r) < 0.1, series, direct))
 
 
-def _mean_transmittance(lw, a_a, a_b, nodes: int = 4):
-    r"""S, the mean of :math:`e^{-\tau(t)}/e^{-\tau(0)}` over a piece (t in [0, 1]) whose opacity runs
-    linearly from ``a_a`` to ``a_b``, ``lw`` its length in opacity units, by Gauss-Legendre in float32 (S
-    enters the colour only, where :func:`_piece_weights` takes it: above an optical depth of 1e-2). With w
-    = 1 - alpha, :math:`\tau(t) = lw\,(t - (w_t\ln w_t - w_a\ln w_a)/(w_b - w_a))`; where the ends nearly
-    agree (:math:`|w_t - w_a| < 0.1 (w_a + w_t)`), :math:`lw\,t\,(-\ln m + r^2/6 + r^4/20)` with the mean m
-    of w over [0, t] and r their half difference over m (one logarithm a node either way)."""
-    x, w = np.polynomial.legendre.leggauss(nodes)
-    aa, ab = dr.clip(a_a, 0.0, 1.0), dr.clip(a_b, 0.0, 1.0)
-    wa = 1.0 - aa
-    dw = aa - ab  # w_b - w_a
-    lw = mi.Float(lw)
-    xla = dr.select(wa > 0.0, wa * dr.log(dr.select(wa > 0.0, wa, 1.0)), 0.0)
-    S = mi.Float(0.0)
-    for xg, wg in zip((0.5 * (x + 1.0)).tolist(), (0.5 * w).tolist(), strict=True):
-        wt = dr.fma(xg, dw, wa)
-        m = wa + 0.5 * xg * dw
-        r = dr.select(m > 0.0, 0.5 * xg * dw / dr.select(m > 0.0, m, 1.0), 0.0)
-        near = dr.abs(r) < 0.1
-        arg = dr.select(near, m, wt)
-        lg = dr.log(dr.select(arg > 0.0, arg, 1.0))
-        r2 = r * r
-        t_near = xg * (-lg + r2 * (1.0 / 6.0 + r2 / 20.0))
-        xlt = dr.select(wt > 0.0, wt * lg, 0.0)
-        t_far = xg - (xlt - xla) / dr.select(near, 1.0, dw)
-        tau = dr.select(near, dr.select(m > 0.0, t_near, dr.inf), t_far)
-        S += wg * dr.exp(-dr.select(lw > 0.0, lw * tau, 0.0))
-    return S
-
-
 def _piece_weights(x, S):
-    r"""``(w_a, w_b, scale, e^{-x})``: a piece of optical depth x, mean transmittance S
-    (:func:`_mean_transmittance`) and colour linear from c_a to c_b adds :math:`T\,\mathrm{scale}\,(w_a c_a
+    r"""``(w_a, w_b, scale, e^{-x})``: a piece of optical depth x, mean transmittance S and colour linear
+    from c_a to c_b adds :math:`T\,\mathrm{scale}\,(w_a c_a
     + w_b c_b)`: by parts, :math:`\int_0^1 e^{-\tau}\tau' c\,dt = c_a - e^{-x} c_b + (c_b - c_a) S`, so
     :math:`w_a = 1 - S`, :math:`w_b = S - e^{-x}` (scale 1). Below x = 1e-2, where those cancel, optical
     depth linear across the piece (S = (1 - e^{-x})/x) and the weights' series to :math:`x^3` over x
@@ -234,7 +337,7 @@ def _build_table_midpoint(tf, lo: float, hi: float, n: int, length_over_h: float
         C += dr.exp(-tau) * one_minus_exp(tau_k) * color
         tau += tau_k
         k += 1
-    return _tensor(idx, n, C, one_minus_exp(tau))
+    return _tensor(idx, n, C, one_minus_exp(tau)), mi.Float(dr.minimum(tau, 1e30))
 
 
 def _substeps_to_take(tf, s_f, s_b, substeps: int):
@@ -297,19 +400,32 @@ def segment_ref(tf, s_f: float, s_b: float, length_over_h: float, points: int = 
     return C, alpha
 
 
+#: The opacity from which a partial segment's optical depth is read from the entries' depths
+#: (:meth:`PreintegrationTable.partial_depth`); below it, 1 - alpha is within 2^-24 / 0.5 relatively.
+OPAQUE_SWITCH = 0.5
+OPAQUE_TAU = math.log(2.0)
+
+
 class PreintegrationTable:
     """The table and its bilinear lookup."""
 
     def __init__(self, tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
         t0 = time.perf_counter()
         self.lo, self.hi, self.n = float(lo), float(hi), int(n)
-        tensor = build_table(tf, self.lo, self.hi, self.n, float(length_over_h), substeps)
-        dr.eval(tensor)
+        tensor, tau = build_tables(tf, self.lo, self.hi, self.n, float(length_over_h), substeps)
+        dr.eval(tensor, tau)
         self.texture = mi.Texture2f(tensor, use_accel=False, filter_mode=dr.FilterMode.Linear,
                                     wrap_mode=dr.WrapMode.Clamp)
+        # The entries' optical depths, kept where some entry's opacity reaches OPAQUE_SWITCH: a partial segment
+        # there takes its optical depth from them (partial_depth), not from the float32 alpha, which holds
+        # 1 - e^-tau to 2^-24 absolutely (1 from tau = 16.6 on)
+        self.depth = None
+        if float(dr.max(tau)[0] if dr.width(tau) else 0.0) >= OPAQUE_TAU:
+            self.depth = mi.Texture2f(mi.TensorXf(tau, shape=(self.n, self.n, 1)), use_accel=False,
+                                      filter_mode=dr.FilterMode.Nearest, wrap_mode=dr.WrapMode.Clamp)
         dr.sync_thread()
         self.build_seconds = time.perf_counter() - t0
-        self.bytes = self.n * self.n * 4 * 4
+        self.bytes = self.n * self.n * 4 * (4 if self.depth is None else 5)
         # the lookup's constants as opaque values: the march kernel is the same for another data range
         span = max(self.hi - self.lo, 1e-30)
         # Texel centres at (i + 0.5)/n hold the grid values lo + i step.
@@ -325,16 +441,55 @@ class PreintegrationTable:
         self._scale = dr.opaque(mi.Float, scale)
         self._off = dr.opaque(mi.Float, 0.5 / self.n)
 
-    def lookup(self, s_f, s_b):
-        """(colour per unit opacity, alpha) of a full-length segment."""
+    def _position(self, s_f, s_b):
         db, df = s_b - self._lo, s_f - self._lo
         if self._pre is not None:
             db, df = db * self._pre, df * self._pre
         x = dr.fma(db, self._scale, self._off)  # texture x = column = back value
         y = dr.fma(df, self._scale, self._off)
-        r, g, b, alpha = self.texture.eval(mi.Point2f(x, y))
+        return mi.Point2f(x, y)
+
+    def lookup(self, s_f, s_b):
+        """(colour per unit opacity, alpha) of a full-length segment."""
+        r, g, b, alpha = self.texture.eval(self._position(s_f, s_b))
         inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
         return mi.Color3f(r * inv, g * inv, b * inv), alpha
+
+    def partial_depth(self, s_f, s_b, alpha, ratio, partial):
+        r"""The optical depth of a segment ``ratio`` times the step long from ``s_f`` to ``s_b``, whose whole
+        step's entry has the opacity ``alpha`` (:meth:`lookup`): :math:`-\ln(1 - \alpha)` times ``ratio``.
+
+        Where the segment is ``partial`` (shorter than the step: a ray's first with jitter, its last) and
+        alpha at least :data:`OPAQUE_SWITCH`, the same quantity from the entries' optical depths
+        :math:`\tau_k` instead of the float32 alpha (which is 1 from :math:`\tau = 16.6` on: a segment of a
+        hundredth of a step at :math:`\tau = 27.7` was opaque, its opacity is 0.24): the bilinear weights
+        :math:`W_k` of the lookup give :math:`1 - \alpha = \sum_k W_k e^{-\tau_k}`, so
+        :math:`-\ln(1 - \alpha) = m - \ln \sum_k W_k e^{m - \tau_k}` with m the least :math:`\tau_k` of
+        weight > 0 (the sum then lies in [W_m, 1]: no underflow at any depth). Elsewhere the bits of
+        ``neg_log1m(alpha) * ratio``, and no table of depths without an entry that reaches the switch."""
+        tau = neg_log1m(alpha) * ratio
+        if self.depth is None:
+            return tau
+        return dr.if_stmt((s_f, s_b, ratio, tau), partial & (alpha >= OPAQUE_SWITCH),
+                          lambda s_f, s_b, ratio, tau: self._depth(s_f, s_b) * ratio,
+                          lambda s_f, s_b, ratio, tau: tau)
+
+    def _depth(self, s_f, s_b):
+        r""":math:`-\ln(1 - \alpha)` of the bilinear lookup's alpha at (s_f, s_b), from the entries' depths."""
+        p = self._position(s_f, s_b)
+        corners = self.depth.eval_fetch(p)  # (x0, y0), (x1, y0), (x0, y1), (x1, y1)
+        n = float(self.n)
+        fx, fy = dr.fma(p.x, n, -0.5), dr.fma(p.y, n, -0.5)
+        wx, wy = fx - dr.floor(fx), fy - dr.floor(fy)
+        W = ((1.0 - wx) * (1.0 - wy), wx * (1.0 - wy), (1.0 - wx) * wy, wx * wy)
+        t = [c[0] for c in corners]
+        m = mi.Float(dr.inf)
+        for w_k, t_k in zip(W, t, strict=True):
+            m = dr.select(w_k > 0.0, dr.minimum(m, t_k), m)
+        S = mi.Float(0.0)
+        for w_k, t_k in zip(W, t, strict=True):
+            S += dr.select(w_k > 0.0, w_k * dr.exp(m - t_k), 0.0)
+        return m - dr.log(S)
 
 
 def auto_resolution(tf, lo: float, hi: float) -> int:
@@ -344,7 +499,8 @@ def auto_resolution(tf, lo: float, hi: float) -> int:
     interval) varies over the feature's width, and bilinear interpolation
     needs several entries there. The feature: the window's width, or the
     smallest spacing of control points inside the data range. Rounded up to
-    a power of two, clamped to 256 .. 4096 (at 4096 the table is 256 MiB).
+    a power of two, clamped to 256 .. 4096 (at 4096 the table is 256 MiB; 320 MiB with the entries'
+    depths, kept where an entry's opacity reaches 0.5).
     """
     span = max(hi - lo, 1e-12)
     if tf.kind == "window":
