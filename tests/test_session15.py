@@ -10,6 +10,9 @@ from __future__ import annotations
 import os
 import shlex
 
+import numpy as np
+import pytest
+
 import rcq.cli
 
 
@@ -21,3 +24,57 @@ def test_scenes_suggests_rendering_the_written_file(tmp_path, capsys):
     assert os.path.isfile(written)
     assert f"rcq render {shlex.quote(written)} -o" in out  # a folder with a space: quoted, to copy
     assert "rcq render demo -o" not in out  # a name alone is not what to run on an edited folder
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The float64 twin follows the kernel's far_clip rule (review72's note)
+#
+# Session 14 made the kernel end only the camera ray's first segment at its maxt (volpath's rule: a ray that
+# reaches the box's entry face before maxt marches the whole box; from inside the box, maxt cuts it), but
+# march_ref still cut every ray at min(t_far, maxt): for rays from outside with maxt past the entry face the
+# twin and the kernel disagreed (T = exp(-0.75) against exp(-1) below).
+
+def _clipped_scene(origin_z, far_clip):
+    import mitsuba as mi
+
+    from tests.conftest import grid_scene
+
+    sensor = {"type": "orthographic", "near_clip": 0.01, "far_clip": far_clip,
+              "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, origin_z], target=[0, 0, origin_z - 1],
+                                                        up=[0, 1, 0]) @ mi.ScalarTransform4f().scale([0.5, 0.5, 1]),
+              "film": {"type": "hdrfilm", "width": 4, "height": 4, "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": 1}}
+    # sigma_t 0.5 everywhere in the cube [-1, 1]^3, a unit environment: each pixel is the ray's T
+    d = grid_scene(np.full((8, 8, 8), 0.5, np.float32), sensor=sensor, env=[1.0, 1.0, 1.0],
+                   integrator={"type": "raycast", "samples_per_voxel": 4.0})
+    if abs(origin_z) < 1.0:  # a camera inside the medium names it (volpath's rule; else its rays see none of it)
+        d["fog"] = d["cube"].pop("interior")
+        d["cube"]["interior"] = {"type": "ref", "id": "fog"}
+        sensor["medium"] = {"type": "ref", "id": "fog"}
+    return d
+
+
+@pytest.mark.parametrize("origin_z, far_clip, expected_T", [
+    # from outside (z = 5): the entry face at t = 4 - 0.01 lies before maxt = 5.5 - 0.01, so the whole box
+    # (length 2) is crossed: T = exp(-0.5 * 2)
+    (5.0, 5.5, np.exp(-1.0)),
+    # from outside, the entry face beyond maxt: nothing is crossed
+    (5.0, 3.5, 1.0),
+    # from inside (z = 0.5): the box is cut at maxt = 0.8 - 0.01 (Mitsuba's orthographic ray starts at the
+    # near plane, t counted from there): T = exp(-0.5 * 0.79)
+    (0.5, 0.8, np.exp(-0.5 * 0.79)),
+])
+def test_twin_follows_the_kernels_far_clip(origin_z, far_clip, expected_T):
+    import mitsuba as mi
+
+    from rcq.march.march_ref import march_ref
+    from rcq.volume.grid import find_grid
+
+    scene = mi.load_dict(_clipped_scene(origin_z, far_clip))
+    image = np.array(mi.render(scene, spp=1))[..., 0]
+    # the twin on the centre rays of the same pixels: o on the near plane, d = -z, maxt = far - near
+    o = np.array([[0.0, 0.0, origin_z - 0.01]])
+    d = np.array([[0.0, 0.0, -1.0]])
+    _, T_twin = march_ref(find_grid(scene), scene.integrator().options, o, d, maxt=far_clip - 0.01)
+    assert T_twin[0] == pytest.approx(expected_T, rel=1e-9, abs=1e-12)
+    np.testing.assert_allclose(image, expected_T, rtol=2e-6, atol=1e-7)

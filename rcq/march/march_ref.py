@@ -41,7 +41,11 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
     b = d @ M[:3, :3].T
     hit, t_near, t_far = unit_box_interval_ref(a, b)
     t0 = np.maximum(t_near, 0.0)
-    t1 = np.minimum(t_far, maxt)
+    # maxt (a sensor's far_clip) ends the camera ray's first segment only, as in volpath and the kernel
+    # (rcq.march.march.march): a ray from outside that reaches the box's entry face before maxt marches the
+    # whole box; from inside (or when the face lies past maxt) the box is cut at maxt
+    entered = (t_near > 0.0) & (t_near < maxt)
+    t1 = np.where(entered, t_far, np.minimum(t_far, maxt))
     active = hit & (t1 > t0)
     dt = voxel_length / opts.samples_per_voxel
     if opts.error_target > 0.0:
