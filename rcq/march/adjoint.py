@@ -69,8 +69,8 @@ import drjit as dr
 import mitsuba as mi
 
 from rcq.errors import OptionError
-from rcq.optics.composite.floating import FloatFrontToBack
-from rcq.optics.opacity import TAU_MAX, one_minus_exp
+from rcq.optics.composite.floating import FloatFrontToBack, ftb_weight
+from rcq.optics.opacity import TAU_MAX
 from rcq.volume.lookup import corner_weights
 
 
@@ -107,12 +107,14 @@ def segment_weights(replay, acc, new, tau, color):
     dC = replay.dC
     rest = mi.Color3f(0.0) if replay.drop_rest else (replay.C - new.C) - (replay.C_err - new.C_err)
     w_tau = -replay.dT * replay.T + dr.sum(dC * (new.transmittance() * color - rest))
-    return w_tau, colour_weight(replay, acc, tau)
+    return w_tau, colour_weight(replay, acc, new, tau)
 
 
-def colour_weight(replay, acc, tau):
-    r""":math:`w_c = \delta C\,T_i a_i`, the weight of a segment's colour (``acc``: the state before it)."""
-    return replay.dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau, TAU_MAX)))
+def colour_weight(replay, acc, new, tau):
+    r""":math:`w_c = \delta C\,T_i a_i`, the weight of a segment's colour (``acc``, ``new``: the states before
+    and after it), :math:`T_i a_i` formed as the compositing step forms it
+    (:func:`~rcq.optics.composite.floating.ftb_weight`)."""
+    return replay.dC * ftb_weight(acc.transmittance(), new.transmittance(), dr.minimum(tau, TAU_MAX))
 
 
 class Replay:
@@ -287,7 +289,7 @@ class Replay:
                     # TF mode: dL/dv = w_tau dtau/dv + w_c . dc/dv with the weights of step() below
                     rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
                     w_tau = w_tau + dr.sum(dC * (new.transmittance() * color - rest))
-                    w_c = dC * (acc.transmittance() * one_minus_exp(dr.minimum(tau, TAU_MAX)))
+                    w_c = colour_weight(self, acc, new, tau)
                     gv = w_tau * dr.select(tau < TAU_MAX, dtau_dv, 0.0) + dr.sum(w_c * cell[3])
                 else:
                     gv = w_tau * dtau_dv

@@ -407,7 +407,7 @@ class TFAdjoint(_RunSums):
             acc = state.inner
             color = dr.detach(color_ad)
             new = comp.step(acc, tau, color)
-            w_c = colour_weight(replay, acc, tau)
+            w_c = colour_weight(replay, acc, new, tau)
             with dr.resume_grad():  # the Phong coefficients asked too: their share through AD
                 if dr.grad_enabled(color_ad):
                     dr.backward_from(dr.sum(w_c * color_ad))

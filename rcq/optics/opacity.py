@@ -81,15 +81,20 @@ def one_minus_exp(tau):
     result at the switch-over and less beyond it.
     """
     t = dr.maximum(tau, 0.0)
+    direct = 1.0 - dr.exp(-t)
+    return dr.select(t < EXPM1_SWITCH, one_minus_exp_series(t), direct)
+
+
+def one_minus_exp_series(t):
+    r""":func:`one_minus_exp`'s series alone, :math:`\sum_{k=1}^{6} (-1)^{k+1}t^k/k!`, for
+    :math:`0 \le t < 1/16` (its error bound is derived there)."""
     # Horner form of t*(1 - t/2 + t^2/6 - t^3/24 + t^4/120 - t^5/720)
     p = dr.fma(t, -1.0 / 720.0, 1.0 / 120.0)
     p = dr.fma(t, p, -1.0 / 24.0)
     p = dr.fma(t, p, 1.0 / 6.0)
     p = dr.fma(t, p, -1.0 / 2.0)
     p = dr.fma(t, p, 1.0)
-    series = t * p
-    direct = 1.0 - dr.exp(-t)
-    return dr.select(t < EXPM1_SWITCH, series, direct)
+    return t * p
 
 
 def correct_opacity(alpha, f):

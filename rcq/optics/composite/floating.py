@@ -20,11 +20,29 @@ from the sum at every step. Each sample adds
 
 .. math::
 
-    C \mathrel{+}= T\,\alpha_k\,c_k, \qquad \tau \mathrel{+}= \tau_k,
+    C \mathrel{+}= w_k\,c_k, \qquad \tau \mathrel{+}= \tau_k, \qquad
+    w_k = T_k\,\alpha_k = T_k\,(1 - e^{-\tau_k}) = T_k - T_{k+1},
 
-with :math:`\alpha_k = 1 - e^{-\tau_k}` from
-:func:`~rcq.optics.opacity.one_minus_exp`: the same analytic sum as the
-report's loop.
+the same analytic sum as the report's loop. The weight is formed with one
+exponential per sample: :math:`T_{k+1} = e^{-\tau}` of the new sum is
+carried in the state (the next sample's :math:`T_k`), and
+
+* :math:`\tau_k \ge 1/16`: :math:`w_k = T_k - T_{k+1}`. Each of the two
+  is :math:`e^{-\tau}` of a compensated sum, off by about
+  :math:`\delta = (1 + \tau)\,\varepsilon` relatively; their difference
+  is exact where :math:`\tau_k \le \ln 2` (Sterbenz), so :math:`w_k` is
+  off by :math:`\le 2\delta T_k`, relatively :math:`2\delta/\alpha_k
+  \le 34\,\delta` (:math:`\alpha_k \ge 1 - e^{-1/16} = 0.0606`). In
+  a sum the errors telescope: :math:`\sum_k c_k (T_k - T_{k+1})` moves by
+  at most :math:`\delta` times the colour's variation along the ray, not
+  by the sum of the per-sample errors.
+* :math:`\tau_k < 1/16`: :math:`w_k = T_k` times
+  :func:`~rcq.optics.opacity.one_minus_exp`'s series of :math:`\tau_k`
+  (there :math:`T_k - T_{k+1}` would cancel: in fog, :math:`\tau_k =
+  10^{-9}` leaves :math:`T_{k+1} = T_k`).
+
+(Before, each sample also evaluated :math:`1 - e^{-\tau_k}` with its own
+exponential: BENCHMARKS.md, review75.)
 
 **Back to front** keeps :math:`C \mathrel{+}= \alpha_k (c_k - C)`, Kahan
 compensated, which is :math:`C (1 - \alpha_k) + c_k \alpha_k` without
@@ -42,40 +60,55 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.optics.opacity import TAU_MAX, one_minus_exp
+from rcq.optics.opacity import EXPM1_SWITCH, TAU_MAX, one_minus_exp, one_minus_exp_series
 
 
-def kahan_add(s, err, x):
+def kahan_add(s, err, x, zero=None):
     """Compensated ``s + x``; returns the new ``(s, err)``.
 
     Adding exactly 0 changes nothing. (Plain Kahan would fold the pending
     compensation into the sum there, moving it by up to an ulp, so a march
     that skips empty space would not be bit for bit the one that samples it.)
+    ``zero``: the caller's mask of where x is 0 (front to back shares one,
+    ``tau_k == 0``, among its four sums), else ``x == 0``.
     """
     y = x - err
     t = s + y
-    zero = x == 0.0
+    if zero is None:
+        zero = x == 0.0
     return dr.select(zero, s, t), dr.select(zero, err, (t - s) - y)
 
 
 @dataclass
 class FrontToBack:
-    """Loop state of float front-to-back compositing (a Dr.Jit PyTree)."""
+    """Loop state of float front-to-back compositing (a Dr.Jit PyTree).
+
+    ``T`` (with colour): :math:`e^{-\\tau}` of the sum ``tau``, formed once per step (see the module
+    docstring); None for absorption only, where it is formed at the end."""
 
     tau: mi.Float
     tau_err: mi.Float
     C: mi.Color3f | None = None
     C_err: mi.Color3f | None = None
+    T: mi.Float | None = None
 
     @staticmethod
     def zeros(n: int, with_color: bool) -> "FrontToBack":
         z = lambda t: dr.zeros(t, n)  # noqa: E731
         if with_color:
-            return FrontToBack(z(mi.Float), z(mi.Float), z(mi.Color3f), z(mi.Color3f))
+            # T = e^0 = 1, as dr.exp(-tau) gives it for tau = 0 (a sum that stays 0 keeps T's bits)
+            return FrontToBack(z(mi.Float), z(mi.Float), z(mi.Color3f), z(mi.Color3f), dr.full(mi.Float, 1.0, n))
         return FrontToBack(z(mi.Float), z(mi.Float))
 
     def transmittance(self):
-        return dr.exp(-self.tau)
+        return dr.exp(-self.tau) if self.T is None else self.T
+
+
+def ftb_weight(T_k, T_next, tau_k):
+    """:math:`w_k = T_k \\alpha_k` of a sample of optical depth ``tau_k`` (clamped at ``TAU_MAX``) between
+    the transmittances before and after it: :math:`T_k - T_{k+1}` from :math:`\\tau_k = 1/16` on, else
+    :math:`T_k` times the series of :math:`1 - e^{-\\tau_k}` (the module docstring derives both)."""
+    return dr.select(tau_k < EXPM1_SWITCH, T_k * one_minus_exp_series(tau_k), T_k - T_next)
 
 
 def ftb_step(state: FrontToBack, tau_k, color_k=None) -> FrontToBack:
@@ -84,13 +117,14 @@ def ftb_step(state: FrontToBack, tau_k, color_k=None) -> FrontToBack:
     ``color_k`` is None for absorption only: then no colour work is traced.
     """
     tau_k = dr.minimum(tau_k, TAU_MAX)
-    if color_k is not None:
-        weight = state.transmittance() * one_minus_exp(tau_k)
-        C, C_err = kahan_add(state.C, state.C_err, weight * color_k)
-    else:
-        C, C_err = state.C, state.C_err
-    tau, tau_err = kahan_add(state.tau, state.tau_err, tau_k)
-    return FrontToBack(tau, tau_err, C, C_err)
+    empty = tau_k == 0.0
+    tau, tau_err = kahan_add(state.tau, state.tau_err, tau_k, empty)
+    # an empty sample leaves tau, so T, as they were: dr.exp(-tau) of the same bits
+    T = None if state.T is None else dr.exp(-tau)
+    if color_k is None:  # (several volumes: an absorbing one in a state with colour keeps T up to date)
+        return FrontToBack(tau, tau_err, state.C, state.C_err, T)
+    C, C_err = kahan_add(state.C, state.C_err, ftb_weight(state.T, T, tau_k) * color_k, empty)
+    return FrontToBack(tau, tau_err, C, C_err, T)
 
 
 @dataclass
