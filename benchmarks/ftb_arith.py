@@ -7,9 +7,12 @@ frame by frame, by versions of the compositing step, each its own cached kernel:
   a zero test per Kahan sum), copied here;
 * ``now``: the code as it is (T carried in the state, w_k = T_k - T_{k+1} from tau_k = 1/16 on: one
   exponential; one zero mask shared by the four sums);
-* ``lean_log`` / ``lean_exp`` (``--extra``, experiments not kept): ``now`` with Dr.Jit's own float32 log
+* ``--extra``, experiments not kept: ``lean_log`` / ``lean_exp``: ``now`` with Dr.Jit's own float32 log
   (in the TF's optical depth) or exp (in the step) written out without the branches for arguments the march
-  never sees (0, inf, negatives, denormals; overflow), equal to ``dr.log`` / ``dr.exp`` bit for bit there.
+  never sees (0, inf, negatives, denormals; overflow), equal to ``dr.log`` / ``dr.exp`` bit for bit there;
+  ``branch_log``: the optical depth's log in a ``dr.if_stmt`` (skipped where a packet's opacities are all
+  below 1/16); ``plain_colour``: the colour summed without compensation (less accurate: what the three
+  Kahan sums cost).
 
 Reports per-round paired time ratios (median) against ``before``, the images' largest difference, and the
 march kernel's IR operation count (Dr.Jit's kernel history) per version.
@@ -75,7 +78,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=9)
     ap.add_argument("--variant", default="llvm_ad_rgb")
     ap.add_argument("--json", default=None)
-    ap.add_argument("--extra", nargs="*", default=[], choices=["lean_log", "lean_exp", "branch_log"],
+    ap.add_argument("--extra", nargs="*", default=[], choices=["lean_log", "lean_exp", "branch_log", "plain_colour"],
                     help="also the experiments (not kept): now with the lean log, with the lean exp")
     args = ap.parse_args(argv)
 
@@ -135,6 +138,15 @@ def main(argv=None) -> int:
         tau = dr.if_stmt((a, p), big, lambda a, p: -dr.log(dr.maximum(1.0 - a, 1e-38)), lambda a, p: a * p)
         return dr.select(a >= 1.0, op.TAU_MAX, dr.minimum(tau, op.TAU_MAX))
 
+    def plain_colour_step(state, tau_k, color_k=None):
+        """fl.ftb_step (with colour) summing C without compensation (what the colours' Kahan sums cost)."""
+        tau_k = dr.minimum(tau_k, op.TAU_MAX)
+        empty = tau_k == 0.0
+        tau, tau_err = fl.kahan_add(state.tau, state.tau_err, tau_k, empty)
+        T = dr.exp(-tau)
+        C = state.C + fl.ftb_weight(state.T, T, tau_k) * color_k
+        return fl.FrontToBack(tau, tau_err, C, state.C_err, T)
+
     import rcq.march.march as march
 
     originals = (fl.FloatFrontToBack.init, fl.FloatFrontToBack.step, march.neg_log1m)
@@ -149,6 +161,8 @@ def main(argv=None) -> int:
             march.neg_log1m = lean_neg_log1m
         elif version == "branch_log":
             march.neg_log1m = branch_neg_log1m
+        elif version == "plain_colour":
+            fl.FloatFrontToBack.step = lambda self, state, tau, color, alpha=None: plain_colour_step(state, tau, color)
         elif version == "lean_exp":
             fl.FloatFrontToBack.step = lambda self, state, tau, color, alpha=None: lean_exp_step(state, tau, color)
 
