@@ -301,11 +301,19 @@ def _nifti_affine(path: str):
 
     try:
         import nibabel as nib
+        from nibabel.imageglobals import logger
 
-        with warnings.catch_warnings():  # a degenerate header's NumPy warnings: ITK's geometry then stands
-            warnings.simplefilter("ignore")
-            img = nib.load(path)
-            affine = np.asarray(img.affine, dtype=np.float64)
+        # a degenerate header's NumPy warnings: ITK's geometry then stands; nibabel's own log line on stderr for
+        # a negative pixdim ("pixdim[1,2,3] should be positive; setting to abs of pixdim values"): said below
+        # (its LoggingOutputSuppressor removes the handlers, and Python's last-resort handler prints it still)
+        disabled, logger.disabled = logger.disabled, True
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                img = nib.load(path)
+                affine = np.asarray(img.affine, dtype=np.float64)
+        finally:
+            logger.disabled = disabled
         unit = img.header.get_xyzt_units()[0] if hasattr(img.header, "get_xyzt_units") else "mm"
         pixdim = None
         if "pixdim" in img.header:  # as the file has it: nibabel's header check sets a 0 to 1 (on stderr only)
@@ -322,6 +330,17 @@ def _nifti_affine(path: str):
                       "1 mm there, as ITK and nibabel do; if that is not the scan's spacing, correct the header "
                       "(nibabel: img.header.set_zooms(...)) or save the volume as .npy and give --spacing",
                       stacklevel=3)
+    if pixdim is not None and np.any(pixdim < 0):
+        # NIfTI allows no negative voxel size: nibabel (FSL, SPM, nilearn) takes its magnitude (the sform, or the
+        # qform with |pixdim|); ITK (Slicer, ITK-SNAP) turns that axis round, the image mirrored along it
+        axes = ", ".join("xyz"[i] for i in np.flatnonzero(pixdim < 0))
+        sizes = [float(f"{v:.6g}") for v in pixdim]
+        warnings.warn(f"scan {path!r}: its header's voxel size (pixdim) is negative along {axes} ({sizes}), "
+                      "which NIfTI does not allow: placed by its affine with the sizes' magnitudes, as nibabel, "
+                      "FSL and SPM read it (ITK, and so Slicer, mirrors the scan along that axis); if the axis "
+                      "is meant to be flipped, write the flip into the affine and "
+                      "positive sizes into the header (nibabel: img.set_sform(affine); "
+                      "img.header.set_zooms(abs sizes))", stacklevel=3)
     if not np.all(np.isfinite(affine)):
         # a converter's NaN in the sform: ITK's directions hold it too (rcq refuses a non-finite placement), so
         # the qform places it where it is finite (NIfTI's method 2; with qform_code 0 the same numbers give
@@ -1955,7 +1974,12 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                 d, at = np.eye(nd), np.zeros(nd)  # as above: the affine places it
             if nd == 4:
                 at = at + d[:, 3] * reader.GetSpacing()[3] * _volume_index(path, reader.GetSize()[3], volume, ())
-            scan = Scan(data=fast[0], spacing=np.array(reader.GetSpacing()[:3]), source=path, format=fmt,
+            # a negative pixdim: ITK's ImageIO gives it as it is, and ITK's ImageFileReader (sitk.ReadImage) makes
+            # it positive with that axis's direction turned round (the same voxel-to-position map); so here
+            spc = np.array(reader.GetSpacing()[:3], dtype=np.float64)
+            d = d.copy()
+            d[:, :3] *= np.where(spc < 0, -1.0, 1.0)[None, :]
+            scan = Scan(data=fast[0], spacing=np.abs(spc), source=path, format=fmt,
                         origin=LPS_TO_RAS @ at[:3],
                         direction=LPS_TO_RAS @ d[:3, :3])
         if low.endswith((".nrrd", ".nhdr")):
