@@ -699,13 +699,15 @@ class VolumeRenderer:
                 stacklevel=3,
             )
         f = self.options.samples_per_voxel
-        if albedo and g.medium is not None and g.medium.is_homogeneous() and f < HOMOGENEOUS_SCATTER_F and (
+        one_voxel = g.medium is not None and (g.medium.is_homogeneous() or tuple(g.resolution) == (1, 1, 1))
+        if albedo and one_voxel and f < HOMOGENEOUS_SCATTER_F and (
                 self._volume_lights(g, scene_lights(scene, "scattering"))
                 or (scene.environment() is not None and self.options.env_samples > 0)):
             # its one voxel is its shape's box: f samples across the whole medium
+            kind, box = ("homogeneous", "its shape") if g.medium.is_homogeneous() else ("one-voxel", "its sigma_t")
             warnings.warn(
-                f"the homogeneous medium of {g.shape_id or 'a shape'!r} scatters (albedo {said}) and is "
-                f"one voxel, its shape's box ({g.voxel_length:.3g} across): samples_per_voxel={f:g} takes "
+                f"the {kind} medium of {g.shape_id or 'a shape'!r} scatters (albedo {said}) and is one voxel, "
+                f"{box}'s box ({g.voxel_length:.3g} across): samples_per_voxel={f:g} takes "
                 f"{f:g} samples across it, too few for its single scattering (2 gave a sphere's 19 % less light "
                 f"than volpath, 16 gave 0.5 %); set samples_per_voxel to {HOMOGENEOUS_SCATTER_F:g} or more",
                 stacklevel=3,
@@ -1008,8 +1010,8 @@ class VolumeRenderer:
             opts = opts.for_volume(grid.shape_id)  # the TF the image is rendered with
         _check_tf_arrays(opts, inputs)
         if "sigma_t.value.value" in inputs:
-            raise OptionError("gradients of a homogeneous medium's sigma_t are not supported: use a "
-                              "'gridvolume' sigma_t (one voxel is enough)")
+            raise OptionError("gradients of a homogeneous medium's sigma_t (or a constvolume's) are not "
+                              "supported: use a 'gridvolume' sigma_t (one voxel is enough)")
         return opts
 
     def check_gradients(self, scene) -> None:

@@ -364,7 +364,9 @@ def test_a_closed_mesh_with_repeated_seam_vertices_is_not_refused(tmp_path):
 def test_a_heterogeneous_medium_with_a_constant_sigma_t_is_told_of_homogeneous():
     """A user writes ``heterogeneous`` with ``<float name="sigma_t" value="0.5"/>`` (or a ``constvolume``),
     as Mitsuba lets them. Before: "the medium's 'sigma_t' must be a 'gridvolume'", with no word of the
-    medium that takes a constant. Now the refusal says to use a ``homogeneous`` medium with that sigma_t."""
+    medium that takes a constant. Then the refusal said to use a ``homogeneous`` medium with that sigma_t.
+    Since review 76 it renders as volpath does (the constvolume's box within the shape:
+    tests/test_review76.py)."""
     for sigma in (0.5, {"type": "constvolume", "value": 0.5}):
         scene = {"type": "scene", "integrator": {"type": "raycast"},
                  "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4},
@@ -372,5 +374,5 @@ def test_a_heterogeneous_medium_with_a_constant_sigma_t_is_told_of_homogeneous()
                                                                        up=[0, 1, 0])},
                  "cube": {"type": "cube", "bsdf": {"type": "null"},
                           "interior": {"type": "heterogeneous", "sigma_t": sigma, "albedo": 0.0}}}
-        msg = _refusal(lambda scene=scene: mi.render(mi.load_dict(scene)))
-        assert msg.startswith("SceneError") and "must be a 'gridvolume'" in msg and "'homogeneous' medium" in msg, msg
+        img = np.array(mi.render(mi.load_dict(scene)))
+        assert np.all(np.isfinite(img)), img

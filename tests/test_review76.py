@@ -76,3 +76,92 @@ def test_a_nifti_with_a_negative_pixdim_is_placed_by_its_affine_as_nibabel_reads
     assert np.array_equal(scan.data, data.transpose(2, 1, 0))
     if codes != (0, 0):  # the file's own oblique placement, not a default's
         assert np.allclose(scan.affine, _oblique_affine(), rtol=0, atol=1e-5)
+
+
+def _const_scene(integrator, spp, sensor, shape, medium):
+    import mitsuba as mi
+
+    return mi.load_dict({"type": "scene", "integrator": {"type": integrator},
+                         "sensor": dict(sensor, sampler={"type": "independent", "sample_count": spp},
+                                        film={"type": "hdrfilm", "width": 16, "height": 16,
+                                              "rfilter": {"type": "box"}}),
+                         "env": {"type": "constant", "radiance": 1.0},
+                         "box": dict(shape, bsdf={"type": "null"}, interior=medium)})
+
+
+def test_a_heterogeneous_medium_with_a_constvolume_sigma_t_fills_the_volumes_box_as_volpath_has_it():
+    """A Mitsuba user's ``heterogeneous`` medium whose ``sigma_t`` is a ``constvolume`` (or a plain
+    ``<float name="sigma_t">``, which Mitsuba makes one), as the plugin's docs allow ("constant or
+    textured"). Mitsuba's medium is then only in the constvolume's box (``intersect_aabb`` is
+    ``m_sigmat->bbox()``: its ``to_world``'s unit cube, world [0, 1]^3 by default) within the shape. Before:
+    refused, "the medium's 'sigma_t' must be a 'gridvolume' (it is a constant: for a constant extinction use
+    a 'homogeneous' medium ...)", advice that fills the whole shape. Now rendered as a one-voxel grid over that box:
+
+    * an orthographic camera along -z onto the cube [-1, 1]^3 holding a constvolume of 2 over x in [0, 1],
+      y in [-1, 1], z in [0, 1] (16 x 16 pixels, edges at multiples of 1/8): the pixels of x in (0, 1)
+      are exp(-2 * 1) = 0.135335 (the chord through the box is its depth, 1), the others the environment's
+      1, within 1e-5; the value set to 3 through ``params.update()``: exp(-3);
+    * a unit sphere holding a constvolume of 1.5, perspective view, 16 x 16: raycast's image mean (64 spp)
+      within 0.003 of volpath's (256 spp; four seeds of each: 0.8533 to 0.8539 against 0.8527 to 0.8546
+      for a rotated, scaled constvolume; 0.9392 against 0.9373 for the float's [0, 1]^3), and 0.03 and
+      more from the homogeneous medium the old message advised (0.758)."""
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    ortho = {"type": "orthographic", "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])}
+    slab = {"type": "constvolume", "value": 2.0, "to_world": T().translate([0, -1, 0]) @ T().scale([1, 2, 1])}
+    scene = _const_scene("raycast", 1, ortho, {"type": "cube"}, {"type": "heterogeneous", "sigma_t": slab,
+                                                                 "albedo": 0.0})
+    img = np.array(mi.render(scene))
+    want = np.ones((16, 16))
+    want[:, 8:] = np.exp(-2.0)
+    assert np.allclose(img[..., 0], want, rtol=0, atol=1e-5), img[..., 0]
+    params = mi.traverse(scene)  # a new value through params.update(): the new image
+    key = next(k for k in params.keys() if k.endswith("sigma_t.value.value"))
+    params[key] = 3.0
+    params.update()
+    want[:, 8:] = np.exp(-3.0)
+    assert np.allclose(np.array(mi.render(scene))[..., 0], want, rtol=0, atol=1e-5)
+    # in a sphere, from off the axes (Mitsuba's box test ignores a slab that an axis-parallel ray lies outside
+    # of); the float form is Mitsuba's constvolume of the default to_world, world [0, 1]^3
+    persp = {"type": "perspective", "fov": 40,
+             "to_world": T().look_at(origin=[1, 2, 4], target=[0, 0, 0], up=[0, 1, 0])}
+    tilted = {"type": "constvolume", "value": 1.5, "to_world": T().translate([-0.7, -0.4, -0.6])
+              @ T().rotate([0, 0, 1], 30) @ T().scale([1.5, 1.2, 1.1])}
+    means = {}
+    for name, sigma in (("float", 1.5), ("tilted", tilted)):
+        for integrator, spp in (("raycast", 64), ("volpath", 256)):  # 64: the edges' pixels (4 spp: +-0.004)
+            medium = {"type": "heterogeneous", "sigma_t": sigma, "albedo": 0.0}
+            scene = _const_scene(integrator, spp, persp, {"type": "sphere"}, medium)
+            means[name, integrator] = float(np.array(mi.render(scene, seed=1))[..., 0].mean())
+        assert abs(means[name, "raycast"] - means[name, "volpath"]) < 0.003, means
+    full = _const_scene("raycast", 4, persp, {"type": "sphere"}, {"type": "homogeneous", "sigma_t": 1.5,
+                                                                   "albedo": 0.0})
+    homogeneous = float(np.array(mi.render(full))[..., 0].mean())
+    assert all(abs(homogeneous - means[name, "volpath"]) > 0.03 for name in ("float", "tilted")), (homogeneous,
+                                                                                                  means)
+
+
+def test_a_scattering_constvolume_is_warned_of_as_one_voxel():
+    """The constvolume medium of the test above given an albedo of 0.8 under a sun, rendered at the default
+    samples_per_voxel=2: its one voxel is the constvolume's box, so 2 samples cross the whole medium, as
+    for a homogeneous medium (whose warning said a sphere's single scattering was 19 % too dark at 2). Now
+    the same warning, naming the one-voxel medium and 16; none at samples_per_voxel=16."""
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    persp = {"type": "perspective", "fov": 40,
+             "to_world": T().look_at(origin=[1, 2, 4], target=[0, 0, 0], up=[0, 1, 0])}
+    for f, warned in ((2, True), (16, False)):
+        d = mi.load_dict({"type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": f},
+                          "sensor": dict(persp, film={"type": "hdrfilm", "width": 8, "height": 8}),
+                          "sun": {"type": "directional", "direction": [-1, -1, -0.5], "irradiance": 3.0},
+                          "ball": {"type": "sphere", "bsdf": {"type": "null"},
+                                   "interior": {"type": "heterogeneous", "sigma_t": 1.5, "albedo": 0.8}}})
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            mi.render(d)
+        said = [str(w.message) for w in caught if "one voxel" in str(w.message)]
+        assert bool(said) == warned, said
+        if warned:
+            assert "one-voxel medium of 'ball'" in said[0] and "16" in said[0], said

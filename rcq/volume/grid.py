@@ -361,9 +361,20 @@ def _check_outward(scene, shapes) -> None:
                 "them out again (a mesh: reverse its faces' winding)")
 
 
-def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
+def _constvolume_box(params):
+    """The world box of a heterogeneous medium's ``constvolume`` sigma_t (its ``to_world``'s unit cube made
+    axis-aligned, ``Volume::update_bbox``), or None where its sigma_t is no such volume. Mitsuba's medium is
+    there alone (``HeterogeneousMedium::intersect_aabb`` is ``m_sigmat->bbox().ray_intersect``: with the
+    default to_world, world [0, 1]^3, whatever the shape)."""
+    node = params.properties["sigma_t.value.value"][2]  # the constvolume's 'value' (a texture)
+    vol = params.hierarchy.get(node, (None, 0))[0]
+    return vol.bbox() if isinstance(vol, mi.Volume) else None
+
+
+def _homogeneous(shape, med, params, box=None) -> tuple[np.ndarray, np.ndarray]:
     """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
-    give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`)."""
+    give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`). ``box``: the
+    grid's box instead (a heterogeneous medium's constvolume: :func:`_constvolume_box`)."""
     sigma = np.array(params["sigma_t.value.value"], dtype=np.float64).ravel()
     if sigma.size > 1 and np.all(sigma == sigma[0]):  # a grey <rgb name="sigma_t" value="0.8"/>: one value
         sigma = sigma[:1]
@@ -382,9 +393,10 @@ def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
             fix = ("; give one extinction for every channel: <float name=\"sigma_t\" value=\"...\"/>, or an <rgb> "
                    "of equal values (with 'scale' for values above 1)")
         got = [float(f"{v:.6g}") for v in sigma]
-        raise SceneError(f"a homogeneous medium needs one finite 'sigma_t' value (got {got}){who}; "
+        what = "a homogeneous medium" if box is None else "a heterogeneous medium's constvolume"
+        raise SceneError(f"{what} needs one finite 'sigma_t' value (got {got}){who}; "
                          f"the ray caster needs a scalar extinction{fix}")
-    box = shape.bbox()
+    box = shape.bbox() if box is None else box
     lo, hi = np.array(box.min, dtype=np.float64), np.array(box.max, dtype=np.float64)
     extent = np.where(hi > lo, hi - lo, 1.0)
     to_world = np.eye(4)
@@ -730,14 +742,17 @@ def _grid_of(shape, data_format: str) -> Grid:
     med = shape.interior_medium()
     params = mi.traverse(med)
     homogeneous = med.class_name() == "HomogeneousMedium"
+    # a heterogeneous medium's constvolume sigma_t: one value in the volume's box (within the shape), as volpath
+    # has it; a one-voxel grid over that box, as a homogeneous medium's over its shape's
+    const_box = _constvolume_box(params) if not homogeneous and "sigma_t.data" not in params \
+        and "sigma_t.value.value" in params else None
     device = None  # the data's values on the device (a gridvolume's), for the lookup made there
-    if homogeneous:
-        data, to_local = _homogeneous(shape, med, params)
+    if homogeneous or const_box is not None:
+        data, to_local = _homogeneous(shape, med, params, const_box)
         data = data[..., None]
+        homogeneous = True  # placed and checked as one
     elif "sigma_t.data" not in params:
-        hint = (" (it is a constant: for a constant extinction use a 'homogeneous' medium with that 'sigma_t')"
-                if "sigma_t.value.value" in params else "")
-        raise SceneError(f"the medium's 'sigma_t' must be a 'gridvolume'{hint}")
+        raise SceneError("the medium's 'sigma_t' must be a 'gridvolume' or a 'constvolume'")
     else:
         tensor = params["sigma_t.data"]
         _check_memory(tensor.shape)
