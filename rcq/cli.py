@@ -50,9 +50,18 @@ def _defines(pairs, flag: str = "-D") -> dict:
 
 
 def _one_line(text: str) -> str:
-    """Mitsuba's multi-line messages as one line, their header kept, ``[file.cpp:123]`` markers dropped."""
+    """Mitsuba's multi-line messages as one line, their header kept, ``[file.cpp:123]`` markers dropped. An
+    error raised while Mitsuba builds a Python plugin (raycast's base class refusing a property's type) holds
+    Python's traceback: its frames are dropped, the exception's own words kept, as Mitsuba says them of a C++
+    plugin (volpath)."""
     import re
 
+    head, cut, tail = text.partition("Traceback (most recent call last):")
+    if cut:
+        frames = tail.strip().splitlines()
+        last = max((i for i, ln in enumerate(frames) if re.match(r"[A-Za-z_][\w.]*: ", ln)), default=None)
+        if last is not None:
+            text = head + re.sub(r"^[A-Za-z_][\w.]*: ", "", "\n".join(frames[last:]))
     lines = [re.sub(r"\[[\w./-]+\.(?:cpp|h):\d+\]\s*", "", ln).strip() for ln in text.strip().splitlines()]
     return " ".join(ln for ln in lines if ln)
 

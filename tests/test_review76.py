@@ -165,3 +165,45 @@ def test_a_scattering_constvolume_is_warned_of_as_one_voxel():
         assert bool(said) == warned, said
         if warned:
             assert "one-voxel medium of 'ball'" in said[0] and "16" in said[0], said
+
+
+_SCENE = """<scene version="3.0.0">
+  <integrator type="{integrator}">{option}</integrator>
+  <sensor type="perspective">
+    <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
+  </sensor>
+  <emitter type="constant"/>
+  <shape type="cube"><bsdf type="null"/>
+    <medium type="homogeneous" name="interior"><float name="albedo" value="0"/></medium>
+  </shape>
+</scene>
+"""
+
+
+@pytest.mark.parametrize("option, said", [
+    ('<float name="samples_per_pass" value="3"/>',
+     'The property "samples_per_pass" has the wrong type (expected integer, got float)'),
+    ('<string name="timeout" value="soon"/>', 'The property "timeout" has the wrong type (expected float, got string)'),
+])
+def test_a_base_class_property_of_the_wrong_type_is_said_as_volpaths_is(tmp_path, capsys, option, said):
+    """A Mitsuba user's integrator block, moved from volpath to raycast, writes Mitsuba's own sampling-integrator
+    property with the wrong type (``<float name="samples_per_pass" value="3"/>``; ``timeout`` as a string).
+    Before: ``rcq render`` printed Mitsuba's wrapping of the Python plugin's exception whole, on one line:
+    '... failed to instantiate integrator plugin of type "raycast": Traceback (most recent call last): File
+    "<frozen runpy>", line 198, in _run_module_as_main File ... RuntimeError: The property ...', rcq's own
+    frames and all. Now the frames are dropped: the line is volpath's for the same block (exit 2), naming the
+    property and the type expected."""
+    from rcq import cli
+
+    lines = {}
+    for integrator in ("volpath", "raycast"):
+        scene = tmp_path / f"{integrator}.xml"
+        scene.write_text(_SCENE.format(integrator=integrator, option=option))
+        assert cli.main(["render", str(scene), "-o", str(tmp_path / "x.exr"), "-q"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1, err
+        lines[integrator] = err[0]
+    assert lines["raycast"].startswith("rcq: error: At ") and "Traceback" not in lines["raycast"], lines
+    assert lines["raycast"].endswith(said) and lines["volpath"].endswith(said), lines
+    assert lines["raycast"].replace("raycast", "volpath") == lines["volpath"], lines
