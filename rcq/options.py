@@ -281,6 +281,12 @@ def coerce(opt: Option, value):
             return value.lower() == "true"
         raise _fail(name, "true or false", value)
     if opt.type == "rgb":
+        if hasattr(value, "is_uniform") and hasattr(value, "wavelengths"):  # an XML <spectrum> (mi.Properties')
+            if not value.is_uniform():
+                raise _fail(name, "one or three numbers (an <rgb>, or a <spectrum> of one value: this one has "
+                            f"{len(value.values)} wavelengths, {list(value.wavelengths)} nm; a TF's colours are "
+                            "RGB)", value)
+            value = float(value.values[0])
         if isinstance(value, str):
             parts = value.replace(",", " ").split()
         elif isinstance(value, (int, float)):

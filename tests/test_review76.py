@@ -207,3 +207,35 @@ def test_a_base_class_property_of_the_wrong_type_is_said_as_volpaths_is(tmp_path
     assert lines["raycast"].startswith("rcq: error: At ") and "Traceback" not in lines["raycast"], lines
     assert lines["raycast"].endswith(said) and lines["volpath"].endswith(said), lines
     assert lines["raycast"].replace("raycast", "volpath") == lines["volpath"], lines
+
+
+def test_a_tf_colour_given_as_a_uniform_spectrum_is_that_grey():
+    """A Mitsuba user writes a window TF's colour as Mitsuba writes greys, ``<spectrum name="tf_color"
+    value="0.5"/>`` (or ``{'type': 'spectrum', 'value': 0.5}`` in ``mi.load_dict``). Before: refused,
+    "raycast: 'tf_color' must be one or three numbers (got Properties.Spectrum[uniform=0.5])". Now it is the
+    grey (0.5, 0.5, 0.5), ``tf_outside_color`` alike, and the image equals that of ``<rgb value="0.5"/>``
+    bit for bit; a spectrum of several wavelengths is refused, naming them and asking for an <rgb>."""
+    import mitsuba as mi
+
+    base = {"type": "raycast", "tf": "window", "tf_lo": 0.1, "tf_hi": 0.5}
+    for name in ("tf_color", "tf_outside_color"):
+        rc = mi.load_dict(dict(base, **{name: {"type": "spectrum", "value": 0.5}}))
+        assert getattr(rc.options, name) == (0.5, 0.5, 0.5)
+    xml = ('<integrator version="3.0.0" type="raycast"><string name="tf" value="window"/>'
+           '<float name="tf_lo" value="0.1"/><float name="tf_hi" value="0.5"/>{}</integrator>')
+    rc = mi.load_string(xml.format('<spectrum name="tf_color" value="0.25"/>'))
+    assert rc.options.tf_color == (0.25, 0.25, 0.25)
+    with pytest.raises(Exception) as e:
+        mi.load_string(xml.format('<spectrum name="tf_color" value="400:0.2, 700:0.6"/>'))
+    assert "'tf_color'" in str(e.value) and "2 wavelengths, [400.0, 700.0] nm" in str(e.value) \
+        and "<rgb>" in str(e.value), str(e.value)
+    images = []
+    for colour in ({"type": "spectrum", "value": 0.5}, [0.5, 0.5, 0.5]):
+        d = mi.load_dict({"type": "scene", "integrator": dict(base, tf_lo=0.0, tf_hi=2.0, tf_color=colour),
+                          "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8},
+                                     "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 4], target=[0, 0, 0],
+                                                                                up=[0, 1, 0])},
+                          "box": {"type": "cube", "bsdf": {"type": "null"},
+                                  "interior": {"type": "homogeneous", "sigma_t": 1.0}}})
+        images.append(np.array(mi.render(d, spp=1)))
+    assert images[0].max() > 0.1 and np.array_equal(images[0], images[1])
