@@ -239,3 +239,15 @@ def test_a_tf_colour_given_as_a_uniform_spectrum_is_that_grey():
                                   "interior": {"type": "homogeneous", "sigma_t": 1.0}}})
         images.append(np.array(mi.render(d, spp=1)))
     assert images[0].max() > 0.1 and np.array_equal(images[0], images[1])
+
+
+def test_a_window_whose_ends_are_reversed_names_the_options():
+    """A scene's ``<float name="tf_lo" value="$lo"/>`` with ``-D lo=1`` above its ``tf_hi`` of 0.9. Before:
+    "transfer function: window needs lo <= hi (got lo=1.0, hi=0.9)", names the scene holds nowhere. Now the
+    message goes on: "give the integrator's 'tf_lo' at most its 'tf_hi' (a JSON TF's 'lo' and 'hi')"."""
+    import mitsuba as mi
+
+    with pytest.raises(Exception) as e:
+        mi.load_dict({"type": "raycast", "tf": "window", "tf_lo": 1.0, "tf_hi": 0.9})
+    text = str(e.value)
+    assert "window needs lo <= hi (got lo=1.0, hi=0.9)" in text and "'tf_lo' at most its 'tf_hi'" in text, text

@@ -406,7 +406,8 @@ class WindowTF:
         # 0.6 and 0.6 differ)
         if not (self.lo <= self.hi or np.float32(self.lo) == np.float32(self.hi)):
             raise OptionError(f"transfer function: window needs lo <= hi (got lo={shown(self.lo)}, "
-                              f"hi={shown(self.hi)})")
+                              f"hi={shown(self.hi)}): give the integrator's 'tf_lo' at most its 'tf_hi' (a JSON "
+                              "TF's 'lo' and 'hi')")
         object.__setattr__(self, "color", tuple(_color3("color", self.color)))
         object.__setattr__(self, "outside_color", tuple(_color3("outside_color", self.outside_color)))
         object.__setattr__(self, "alpha", float(_check_unit("alpha", self.alpha)))
