@@ -251,3 +251,36 @@ def test_a_window_whose_ends_are_reversed_names_the_options():
         mi.load_dict({"type": "raycast", "tf": "window", "tf_lo": 1.0, "tf_hi": 0.9})
     text = str(e.value)
     assert "window needs lo <= hi (got lo=1.0, hi=0.9)" in text and "'tf_lo' at most its 'tf_hi'" in text, text
+
+
+@pytest.mark.parametrize("space, warned", [("scanner-xyz", True), ("3D-right-handed", True),
+                                           ("3D-left-handed", True), ("left-posterior-superior", False),
+                                           ("RAS", False)])
+def test_a_nrrd_in_a_space_without_patient_axes_is_said_to_be_read_as_lps(tmp_path, space, warned):
+    """A researcher's NRRD written by a tool whose frame is not the patient's (``space: scanner-xyz``,
+    ``3D-right-handed``, ``3D-left-handed``), origin (-40, 12, 33), spacing 0.7 x 1.3 x 2.5. ITK's reader
+    takes such axes as left-posterior-superior, silently: the scan lands at RAS (40, -12, 33), mirrored in x
+    and y against a reading of the axes as RAS (a left-handed frame mirrored outright). Before: no word of
+    it. Now a warning names the space, the LPS reading and the header line to write; the placement is ITK's
+    (checked against the LPS reading within 1e-9 mm); a patient space (LPS, RAS) gives no warning."""
+    from rcq.io.readers import read_scan
+
+    data = np.arange(12 * 9 * 5, dtype=np.float32).reshape(5, 9, 12)
+    head = (f"NRRD0004\ntype: float\ndimension: 3\nspace: {space}\nsizes: 12 9 5\n"
+            "space directions: (0.7,0,0) (0,1.3,0) (0,0,2.5)\nkinds: domain domain domain\nendian: little\n"
+            "encoding: raw\nspace origin: (-40,12,33)\n\n")
+    path = tmp_path / "s.nrrd"
+    path.write_bytes(head.encode() + data.tobytes())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scan = read_scan(str(path))
+    said = [str(w.message) for w in caught if "names no patient axes" in str(w.message)]
+    assert bool(said) == warned, [str(w.message) for w in caught]
+    flip = np.diag([1.0, 1.0, 1.0]) if space == "RAS" else np.diag([-1.0, -1.0, 1.0])
+    want = np.eye(4)
+    want[:3, :3], want[:3, 3] = flip @ np.diag([0.7, 1.3, 2.5]), flip @ [-40.0, 12.0, 33.0]
+    assert np.allclose(scan.affine, want, rtol=0, atol=1e-9), scan.affine
+    if warned:
+        assert repr(space) in said[0] and "left-posterior-superior (LPS)" in said[0] \
+            and "space: right-anterior-superior" in said[0], said
+        assert ("mirrored" in said[0]) == (space == "3D-left-handed"), said

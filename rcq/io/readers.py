@@ -632,6 +632,7 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
     except OSError:
         return scan
     _warn_nrrd_unknown_spacing(path, fields)
+    _warn_nrrd_space(path, fields)
     said = fields.get("space units")
     if not said and fields.get("units") and "space" not in fields and "space dimension" not in fields:
         # no world space: the axes' own units, those of their 'spacings' and 'axis mins' (teem's, a micro-CT's
@@ -664,6 +665,29 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
         return scan
     affine = np.diag(np.r_[f, 1.0]) @ scan.affine  # world axis by world axis (RAS and LPS share them)
     return _with_affine(scan, affine)
+
+
+#: NRRD spaces that name the patient's axes (NRRD's format definition, "space"); their time variants too
+_NRRD_PATIENT_SPACES = {"right-anterior-superior", "ras", "left-anterior-superior", "las",
+                        "left-posterior-superior", "lps", "right-anterior-superior-time", "rast",
+                        "left-anterior-superior-time", "last", "left-posterior-superior-time", "lpst"}
+
+
+def _warn_nrrd_space(path: str, fields: dict) -> None:
+    """Say that a NRRD whose ``space`` names no patient axes (``scanner-xyz``, ``3D-right-handed``,
+    ``3D-left-handed``) is placed as ITK places it, its world axes taken as left-posterior-superior: ITK's
+    reader does so silently (measured, SimpleITK 2.5), and a left-handed frame read so is mirrored."""
+    import warnings
+
+    space = fields.get("space", "").strip()
+    if not space or space.lower() in _NRRD_PATIENT_SPACES:
+        return
+    mirrored = (" (a left-handed frame: read so, the scan is mirrored)" if "left-handed" in space.lower()
+                else "")
+    warnings.warn(f"scan {path!r}: its header's space {space!r} names no patient axes: its world axes are taken "
+                  f"as left-posterior-superior (LPS), as ITK's reader takes them{mirrored}; if they are the "
+                  "patient's right, anterior, superior, write 'space: right-anterior-superior' (or another of "
+                  "NRRD's patient spaces) in the header", stacklevel=3)
 
 
 def _warn_nrrd_unknown_spacing(path: str, fields: dict) -> None:
