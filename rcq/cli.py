@@ -302,10 +302,10 @@ def _raycast(args, scene_file: str | None = None) -> dict:
     opts = {k: _typed(v) for k, v in given.items()}
     if scene_file is not None:
         from rcq.errors import OptionError
-        from rcq.io.scene import scene_defaults
+        from rcq.io.scene import scene_parameters
         from rcq.options import BY_NAME
 
-        defaults = [k for k in opts if k not in BY_NAME and k in scene_defaults(scene_file)]
+        defaults = [k for k in opts if k not in BY_NAME and k in scene_parameters(scene_file)]
         if defaults:
             raise OptionError(f"--raycast {', '.join(map(repr, defaults))}: not a raycast option but a <default> "
                               f"of {os.path.basename(scene_file)!r}: fill it with "

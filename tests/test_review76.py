@@ -284,3 +284,67 @@ def test_a_nrrd_in_a_space_without_patient_axes_is_said_to_be_read_as_lps(tmp_pa
         assert repr(space) in said[0] and "left-posterior-superior (LPS)" in said[0] \
             and "space: right-anterior-superior" in said[0], said
         assert ("mirrored" in said[0]) == (space == "3D-left-handed"), said
+
+
+def _scene_with_included_medium(tmp_path):
+    """A scene whose medium (and its <default name="dens">) lies in an included part, as a Mitsuba user
+    splits a scene: ``scene.xml`` includes ``parts/medium.xml`` (the grid's file name resolved against the
+    scene's folder, as Mitsuba's resolver has it)."""
+    import mitsuba as mi
+
+    z, y, x = np.mgrid[0:6, 0:7, 0:8]
+    grid = (0.5 + 0.4 * np.sin(x / 2.0) * np.cos(y / 3.0) + 0.01 * z).astype(np.float32)
+    mi.VolumeGrid(grid[..., None]).write(str(tmp_path / "grid.vol"))
+    (tmp_path / "parts").mkdir()
+    (tmp_path / "parts" / "medium.xml").write_text("""<scene version="3.0.0">
+  <default name="dens" value="2"/>
+  <medium type="heterogeneous" id="med">
+    <float name="albedo" value="0"/>
+    <float name="scale" value="$dens"/>
+    <volume type="gridvolume" name="sigma_t">
+      <string name="filename" value="grid.vol"/>
+      <transform name="to_world"><translate value="-0.5,-0.5,-0.5"/><scale value="2"/></transform>
+    </volume>
+  </medium>
+</scene>
+""")
+    scene = tmp_path / "scene.xml"
+    scene.write_text("""<scene version="3.0.0">
+  <integrator type="raycast"/>
+  <sensor type="perspective">
+    <transform name="to_world"><lookat origin="1, 2, 5" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <sampler type="independent"><integer name="sample_count" value="1"/></sampler>
+    <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="6"/></film>
+  </sensor>
+  <emitter type="constant"/>
+  <include filename="parts/medium.xml"/>
+  <shape type="cube"><bsdf type="null"/><ref id="med" name="interior"/></shape>
+</scene>
+""")
+    return scene
+
+
+def test_a_sweep_over_a_default_of_an_included_file_renders_it(tmp_path, capsys):
+    """A user's scene keeps its medium, and the ``<default name="dens">`` its ``scale`` reads, in an included
+    ``parts/medium.xml``; ``rcq render scene.xml -D dens=4`` fills it (Mitsuba applies a -D there too).
+    Before: ``rcq sweep scene.xml --param dens=1,4`` was refused, "sweep: 'dens' is neither a raycast option
+    nor a default of 'scene.xml' (its defaults: none; ...)", and ``--raycast dens=4`` said "unknown option"
+    rather than the -D to write. Now the sweep renders both (the denser image darker: image means measured
+    0.58 and 0.39 at 40 x 30), and ``--raycast dens=4`` names ``-D dens=4``."""
+    import json
+
+    from rcq import cli
+
+    scene = _scene_with_included_medium(tmp_path)
+    out = tmp_path / "sweep"
+    assert cli.main(["sweep", str(scene), "--param", "dens=1,4", "-o", str(out), "-q"]) == 0, capsys.readouterr()
+    rows = json.loads((out / "results.json").read_text())
+    rows = rows["records"]
+    assert [r["config"]["dens"] for r in rows] == ["1", "4"], rows
+    from rcq.io import images
+
+    means = [float(np.mean(images.read_exr(str(out / f"dens-{d}.exr"))[..., :3])) for d in (1, 4)]
+    assert means[1] < means[0] - 0.05, means
+    capsys.readouterr()
+    assert cli.main(["render", str(scene), "-o", str(tmp_path / "x.exr"), "--raycast", "dens=4", "-q"]) == 2
+    assert "-D dens=4" in capsys.readouterr().err

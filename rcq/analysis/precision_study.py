@@ -31,7 +31,7 @@ import numpy as np
 
 from rcq.errors import SceneError
 from rcq.io import images as io
-from rcq.io.scene import load_scene, render, scene_defaults
+from rcq.io.scene import load_scene, render, scene_parameters
 
 LSB = 1.0 / 255.0
 
@@ -60,7 +60,7 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
 def _precision(scene_path: str, put, *, quick: bool, f: float, progress) -> dict:
     from rcq.analysis.plots import error_vs_bits_plot, image_strip
 
-    declared = scene_defaults(scene_path)
+    declared = scene_parameters(scene_path)  # its included files' defaults too, as a -D fills them
     if "fog" not in declared:
         raise SceneError(f"precision: scene {os.path.basename(scene_path)!r} has no <default name='fog'> (the fog "
                          f"opacity per voxel it varies), as scenes/fog.xml has; its defaults: "

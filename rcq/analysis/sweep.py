@@ -57,7 +57,7 @@ import numpy as np
 from rcq.analysis.provenance import differences, digest, render_key
 from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, no_space
 from rcq.io import images as io
-from rcq.io.scene import check_scene, load_scene_with, render, scene_defaults
+from rcq.io.scene import check_scene, load_scene_with, render, scene_parameters
 from rcq.options import BY_NAME
 
 OPTION_NAMES = set(BY_NAME)
@@ -266,7 +266,9 @@ _RANGE = re.compile(r"^\s*[+-]?\d*\.?\d+(e[+-]?\d+)?\s*(:|\.\.)\s*[+-]?\d*\.?\d+
 
 
 def _check_names(scene_path: str, names) -> None:
-    declared = scene_defaults(scene_path)
+    # the scene's defaults, its included files' and its $names, as a -D fills them (review76: a <default> of
+    # an included part.xml was refused, which `rcq render -D` fills)
+    declared = scene_parameters(scene_path)
     bad = [n for n in names if n not in OPTION_NAMES and n not in declared]
     if bad:
         raise OptionError(f"sweep: {', '.join(map(repr, bad))} is neither a raycast option nor a default of "

@@ -129,6 +129,26 @@ def scene_defaults(path: str) -> dict:
     return {d.get("name"): d.get("value") for d in _root(path).iter("default")}
 
 
+def scene_parameters(path: str, defines: dict | None = None) -> dict:
+    """The names a ``-D`` fills in the scene: its ``<default>``s, then those of the XML files it includes
+    (Mitsuba applies a ``-D`` there too; the scene's value first where both declare one), then the ``$name``s
+    its files use without a default (value None)."""
+    import re
+
+    out = dict(scene_defaults(path))
+    files = [f for f in scene_files(path, defines or {}) if f.lower().endswith(".xml") and os.path.isfile(f)]
+    for f in files:
+        inner = _parsed(f)
+        if inner is not None:
+            for d in inner.iter("default"):
+                out.setdefault(d.get("name"), d.get("value"))
+    for f in [path, *files]:
+        with open(f, encoding="utf-8", errors="replace") as fh:
+            for name in re.findall(r"\$(\w+)", fh.read()):
+                out.setdefault(name, None)
+    return out
+
+
 #: the raycast options' XML names, for :func:`check_defines`' hint (filled in by :mod:`rcq.options`, a layer
 #: above this one, when it is imported)
 RAYCAST_OPTIONS: frozenset = frozenset()
