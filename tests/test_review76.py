@@ -348,3 +348,32 @@ def test_a_sweep_over_a_default_of_an_included_file_renders_it(tmp_path, capsys)
     capsys.readouterr()
     assert cli.main(["render", str(scene), "-o", str(tmp_path / "x.exr"), "--raycast", "dens=4", "-q"]) == 2
     assert "-D dens=4" in capsys.readouterr().err
+
+
+def test_a_bad_value_in_a_compared_scene_names_the_file_and_its_line(tmp_path, capsys):
+    """``rcq compare`` on a user's scene whose sensor says ``<float name="fov" value="abc"/>`` (line 4), and on
+    one whose included part says ``<float name="scale" value="x$dens"/>``. compare loads the scene as text
+    (its film resized to --res, an independent sampler, a box filter). Before: "Error while loading string
+    (line 4, col 6): could not parse floating point value "abc"", a file the user has not got. Now the line
+    ``rcq render`` gives: "Error while loading .../bad.xml (line 4, col 6): ...", the included file's error
+    through the scene's include line and the part's own line."""
+    from rcq import cli
+
+    scene = _scene_with_included_medium(tmp_path)
+    text = scene.read_text()
+    bad = tmp_path / "bad.xml"
+    bad.write_text(text.replace('<sensor type="perspective">',
+                                '<sensor type="perspective">\n    <float name="fov" value="abc"/>'))
+    assert bad.read_text().splitlines()[3].strip() == '<float name="fov" value="abc"/>'
+    (tmp_path / "parts" / "bad_medium.xml").write_text(
+        (tmp_path / "parts" / "medium.xml").read_text().replace('value="$dens"', 'value="x$dens"'))
+    bad_part = tmp_path / "bad_part.xml"
+    bad_part.write_text(text.replace("parts/medium.xml", "parts/bad_medium.xml"))
+    for path, said in ((bad, 'bad.xml (line 4, col 6): could not parse floating point value '
+                              '"abc"'),
+                       (bad_part, 'bad_part.xml (line 9, col 4): while processing <include>: Error while loading '
+                                  + str(tmp_path / 'parts' / 'bad_medium.xml') + ' (line 5, col 6): could not parse '
+                                  'floating point value "x2"')):
+        assert cli.main(["compare", str(path), "-o", str(tmp_path / "cmp"), "--res", "8", "--quick"]) == 2
+        err = capsys.readouterr().err
+        assert said in err and "string (line" not in err, err

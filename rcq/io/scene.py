@@ -396,6 +396,25 @@ def _load(path: str, text: str | None, defines: dict):
     resolver.prepend(os.path.dirname(os.path.abspath(path)))  # relative file names, as load_file does
     try:
         return mi.load_string(text, **defines)
+    except RuntimeError as exc:
+        # Mitsuba names the text "string" ("Error while loading string (line 7, col 6): ..."): the scene file's
+        # own error names the file and its lines (review76), where the file fails alike
+        if "string (line" not in str(exc):
+            raise
+        resolver.clear()
+        for p in saved:
+            resolver.append(p)
+        import re
+
+        def said(e):  # the message without its place ("... loading X (line 7, col 6): ")
+            return re.split(r"\(line \d+, col \d+\):", str(e))[-1].strip()
+
+        try:
+            mi.load_file(path, **defines)
+        except RuntimeError as own:
+            if said(own) == said(exc):
+                raise own from None
+        raise
     finally:
         resolver.clear()
         for p in saved:
