@@ -377,3 +377,32 @@ def test_a_bad_value_in_a_compared_scene_names_the_file_and_its_line(tmp_path, c
         assert cli.main(["compare", str(path), "-o", str(tmp_path / "cmp"), "--res", "8", "--quick"]) == 2
         err = capsys.readouterr().err
         assert said in err and "string (line" not in err, err
+
+
+@pytest.mark.parametrize("space, flip", [("right-anterior-superior-time", (1, 1, 1)),
+                                         ("left-anterior-superior-time", (-1, 1, 1)),
+                                         ("left-posterior-superior-time", (-1, -1, 1))])
+def test_a_nrrd_in_a_patient_space_with_time_is_placed_as_its_space_says(tmp_path, space, flip):
+    """A 4D NRRD (2 time points) in ``space: right-anterior-superior-time`` (NRRD's patient spaces with time,
+    a 4D world whose 4th axis is time: 4-vector space directions and origin, ``space units "mm" "mm" "mm"
+    "s"``), oblique directions (Euler xyz 20, -35, 50 degrees), 0.7 x 1.3 x 2.5 mm, origin (-40, 12, 33),
+    read with ``--volume 1``. ITK's reader ignores a time space's axes and takes them as LPS. Before: a
+    RAS-time scan was placed mirrored in x and y (its origin at (40, -12, 33)), a LAS-time one in y; and the
+    four space units were refused ("are not three of mm, ..."). Now each is placed as its space says:
+    RAS = diag(flip) times the file's coordinates (flip (1, 1, 1) for RAS, (-1, 1, 1) for LAS, (-1, -1, 1)
+    for LPS), within 1e-9 mm, volume 1's voxels."""
+    from rcq.io.readers import read_scan
+
+    m = _rot() @ np.diag([0.7, 1.3, 2.5])
+    dirs = " ".join("(" + ",".join(repr(float(v)) for v in [*m[:, i], 0.0]) + ")" for i in range(3))
+    data = np.arange(2 * 5 * 9 * 12, dtype=np.float32).reshape(2, 5, 9, 12)
+    head = (f"NRRD0004\ntype: float\ndimension: 4\nspace: {space}\nsizes: 12 9 5 2\n"
+            f"space directions: {dirs} (0,0,0,1.5)\nkinds: domain domain domain domain\n"
+            'space units: "mm" "mm" "mm" "s"\nendian: little\nencoding: raw\nspace origin: (-40,12,33,0)\n\n')
+    path = tmp_path / "t.nrrd"
+    path.write_bytes(head.encode() + data.tobytes())
+    scan = read_scan(str(path), volume=1)
+    want = np.eye(4)
+    want[:3, :3], want[:3, 3] = np.diag(flip) @ m, np.diag(flip) @ [-40.0, 12.0, 33.0]
+    assert np.allclose(scan.affine, want, rtol=0, atol=1e-9), scan.affine
+    assert np.array_equal(scan.data, data[1])

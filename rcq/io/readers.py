@@ -633,6 +633,14 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
         return scan
     _warn_nrrd_unknown_spacing(path, fields)
     _warn_nrrd_space(path, fields)
+    # a patient space with time (right-anterior-superior-time, ...: a 4D world, time its 4th axis): ITK's
+    # reader ignores the space there and takes the axes as LPS (measured, SimpleITK 2.5: a RAS-time file's
+    # scan mirrored in x and y); placed here as the space says
+    flip = _NRRD_TIME_SPACES.get(fields.get("space", "").strip().lower())
+    if flip is not None and not np.array_equal(flip, np.eye(3)):
+        m = np.eye(4)
+        m[:3, :3] = flip
+        scan = _with_affine(scan, m @ scan.affine)
     said = fields.get("space units")
     if not said and fields.get("units") and "space" not in fields and "space dimension" not in fields:
         # no world space: the axes' own units, those of their 'spacings' and 'axis mins' (teem's, a micro-CT's
@@ -656,6 +664,8 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
     if not said:
         return scan
     units = re.findall(r'"([^"]*)"', said) or said.split()
+    if flip is not None and len(units) == 4:  # a space with time: its three spatial axes' units, then time's
+        units = units[:3]
     if len(units) != 3 or any(u.strip().lower() not in UNITS_MM for u in units):
         raise SceneError(f"scan {path!r}: its header's space units {said!r} are not three of "
                          "mm, um (microns), nm, cm, m (one per axis, each quoted); rcq places a scan in "
@@ -671,6 +681,13 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
 _NRRD_PATIENT_SPACES = {"right-anterior-superior", "ras", "left-anterior-superior", "las",
                         "left-posterior-superior", "lps", "right-anterior-superior-time", "rast",
                         "left-anterior-superior-time", "last", "left-posterior-superior-time", "lpst"}
+
+
+#: NRRD's patient spaces with time, to the change ITK's reading (as LPS) needs: back to the file's own axes
+#: (LPS_TO_RAS), then to RAS by the space's own
+_NRRD_TIME_SPACES = {**dict.fromkeys(("right-anterior-superior-time", "rast"), np.diag([-1.0, -1.0, 1.0])),
+                     **dict.fromkeys(("left-anterior-superior-time", "last"), np.diag([1.0, -1.0, 1.0])),
+                     **dict.fromkeys(("left-posterior-superior-time", "lpst"), np.eye(3))}
 
 
 def _warn_nrrd_space(path: str, fields: dict) -> None:
