@@ -406,3 +406,26 @@ def test_a_nrrd_in_a_patient_space_with_time_is_placed_as_its_space_says(tmp_pat
     want[:3, :3], want[:3, 3] = np.diag(flip) @ m, np.diag(flip) @ [-40.0, 12.0, 33.0]
     assert np.allclose(scan.affine, want, rtol=0, atol=1e-9), scan.affine
     assert np.array_equal(scan.data, data[1])
+
+
+def test_a_scans_preset_shading_is_named_where_an_option_refuses_it(tmp_path, capsys):
+    """``rcq render scan.nii --raycast order=preintegrated`` on a scan whose preset (auto's mr-generic) shades
+    with Phong. Before: "raycast: order='preintegrated' tabulates a 1D TF of the value only: it takes neither
+    a 2D TF (levoy) nor shading", of a shading the user never set. Now the line goes on: "(the scan's preset
+    sets shading='phong': add --raycast shading=none, ...)", and with that flag the scan renders (exit 0)."""
+    import nibabel as nib
+
+    from rcq import cli
+
+    z, y, x = np.mgrid[0:6, 0:7, 0:8]
+    data = np.exp(-((x - 3.5) ** 2 + (y - 3) ** 2 + (z - 2.5) ** 2) / 6.0).astype(np.float32) * 100
+    path = tmp_path / "blob.nii"
+    nib.Nifti1Image(data.transpose(2, 1, 0), np.diag([1.5, 1.5, 2.0, 1.0])).to_filename(str(path))
+    base = ["render", str(path), "-o", str(tmp_path / "x.png"), "--res", "16", "-q", "--preset", "mr-generic",
+            "--raycast", "order=preintegrated"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert cli.main(base) == 2
+        err = capsys.readouterr().err
+        assert "nor shading (the scan's preset sets shading='phong': add --raycast shading=none" in err, err
+        assert cli.main(base + ["--raycast", "shading=none"]) == 0, capsys.readouterr().err

@@ -168,7 +168,16 @@ def _set_raycast(scene, raycast: dict) -> None:
             "every sample its TF opacity whatever its length; add --raycast opacity_unit_distance=0 (each "
             "sample's opacity as the TF gives it, samples h/samples_per_voxel apart, h the written grid's "
             "smallest voxel)")
-    renderer.set_options(**raycast)
+    try:
+        renderer.set_options(**raycast)
+    except OptionError as exc:
+        # a refusal of the preset's shading that the user did not ask for (review76: --raycast
+        # order=preintegrated on mr-generic said "it takes neither a 2D TF (levoy) nor shading")
+        shading = renderer.options.shading
+        if shading != "none" and "shading" not in raycast and "shading" in str(exc):
+            raise OptionError(f"{exc} (the scan's preset sets shading={shading!r}: add --raycast shading=none, or "
+                              "pick a preset without shading)") from None
+        raise
 
 
 def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
