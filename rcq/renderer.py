@@ -686,6 +686,19 @@ class VolumeRenderer:
             )
         albedo = g.albedo_max  # an albedo grid's largest value
         said = f"{albedo:g}" if g.albedo is not None else f"up to {albedo:g}"
+        values = ([float(v) for v in g.albedo_rgb] if g.albedo_rgb is not None else [float(g.albedo)]
+                  if g.albedo is not None else [float(g.albedo_grid[1]), float(g.albedo_grid[2])]
+                  if g.albedo_grid is not None else [])
+        if values and (min(values) < 0.0 or max(values) > 1.0):  # Mitsuba takes any albedo, silently
+            warnings.warn(
+                f"the medium of {g.shape_id or 'the volume'!r} has an albedo outside [0, 1] ("
+                + (f"{min(values):g} to {max(values):g}" if len(values) > 1 else f"{values[0]:g}")
+                + "): an albedo is the share of the extinction that scatters (sigma_s / sigma_t); raycast "
+                "scatters it as given (a negative albedo takes light away, one above 1 scatters more than the "
+                "medium takes out of the ray, and volpath's multiple scattering then differs from raycast by far "
+                "more than a physical medium's); give an albedo in [0, 1]",
+                stacklevel=3,
+            )
         if albedo and not scene_lights(scene, "scattering") and scene.environment() is None:
             warnings.warn(
                 f"albedo {said} but no emitter that physical mode scatters ('directional', 'point', "

@@ -429,3 +429,32 @@ def test_a_scans_preset_shading_is_named_where_an_option_refuses_it(tmp_path, ca
         err = capsys.readouterr().err
         assert "nor shading (the scan's preset sets shading='phong': add --raycast shading=none" in err, err
         assert cli.main(base + ["--raycast", "shading=none"]) == 0, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("albedo, said", [(1.5, "(1.5)"), (-0.2, "(-0.2)"), ("grid", "(-0.1 to 0.8)"), (0.5, None)])
+def test_an_albedo_outside_zero_to_one_is_warned_of(albedo, said):
+    """A user's medium with ``<float name="albedo" value="1.5"/>`` (or -0.2, or an albedo gridvolume whose
+    values run from -0.1 to 0.8) under an environment: Mitsuba takes any albedo silently. Before: raycast
+    rendered it silently too (1.5 in the octahedron scene of this review: raycast's image mean 0.891 against
+    volpath's 1.023, a gap a physical medium's multiple scattering does not make). Now a warning names the
+    albedo (or the grid's range) and [0, 1]; an albedo of 0.5 gives none."""
+    import mitsuba as mi
+
+    if albedo == "grid":
+        values = np.linspace(-0.1, 0.8, 8, dtype=np.float32).reshape(2, 2, 2, 1)
+        albedo = {"type": "gridvolume", "data": mi.TensorXf(values), "raw": True}
+    d = mi.load_dict({"type": "scene", "integrator": {"type": "raycast"},
+                      "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4},
+                                 "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 4], target=[0, 0, 0],
+                                                                            up=[0, 1, 0])},
+                      "env": {"type": "constant"},
+                      "box": {"type": "cube", "bsdf": {"type": "null"},
+                              "interior": {"type": "homogeneous", "sigma_t": 1.0, "albedo": albedo}}})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mi.render(d, spp=1)
+    found = [str(w.message) for w in caught if "outside [0, 1]" in str(w.message)]
+    if said is None:
+        assert not found, found
+    else:
+        assert len(found) == 1 and said in found[0] and "albedo" in found[0], found
