@@ -458,3 +458,27 @@ def test_an_albedo_outside_zero_to_one_is_warned_of(albedo, said):
         assert not found, found
     else:
         assert len(found) == 1 and said in found[0] and "albedo" in found[0], found
+
+
+def test_a_nifti_vector_field_without_its_intent_is_read_one_component_at_a_time(tmp_path):
+    """A researcher saves a displacement field with nibabel as NIfTI's vector layout, (x, y, z, 1, 3), but
+    without the vector intent; ITK reads it as a 5D scalar image. Before: "scan ... is 5D; rcq renders 3D
+    volumes", and with ``--volume 2`` "is 5D, one volume: 'volume' (--volume) picks one volume of a 4D
+    scan; leave it out", which contradicts itself. Now its one-voxel time axis is dropped and ``volume=K``
+    picks component K as of a 4D scan: the voxels are nibabel's ``data[..., 0, K]`` exactly, placed by the
+    oblique affine (within 1e-5 mm); without ``volume`` the refusal names the 3 volumes and --volume."""
+    import nibabel as nib
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    rng = np.random.default_rng(3)
+    field = rng.random((12, 9, 5, 1, 3)).astype(np.float32)
+    path = tmp_path / "field.nii.gz"
+    nib.save(nib.Nifti1Image(field, _oblique_affine()), str(path))
+    for k in range(3):
+        scan = read_scan(str(path), volume=k)
+        assert np.array_equal(scan.data, field[..., 0, k].transpose(2, 1, 0))
+        assert np.allclose(scan.affine, _oblique_affine(), rtol=0, atol=1e-5), scan.affine
+    with pytest.raises(SceneError, match=r"3 volumes of \(12, 9, 5\).*--volume K, K from 0 to 2"):
+        read_scan(str(path))

@@ -277,6 +277,16 @@ def _from_sitk(img, source: str, fmt: str, volume=None) -> Scan:
                              f"rcq renders scalar volumes: {pick}convert it to one channel first")
         img = sitk.VectorIndexSelectionCast(img, _volume_index(source, components, volume, img.GetSize(), fmt))
         volume = None  # used: the component
+    if img.GetDimension() > 4:
+        # a NIfTI of (x, y, z, 1, 3) (a vector field saved without the vector intent: ITK reads a 5D image):
+        # its axes of one voxel beyond the third dropped (ITK's Extract, the geometry kept), the one left picked
+        # by 'volume' as a 4D scan's
+        size = img.GetSize()
+        img = sitk.Extract(img, [n if a < 3 or n > 1 else 0 for a, n in enumerate(size)], [0] * len(size))
+        if img.GetDimension() > 4:
+            raise SceneError(f"scan {source!r} is {len(size)}D (sizes {tuple(size)}): rcq renders one 3D volume, "
+                             "and 'volume' (--volume) picks along one axis beyond the third; extract one volume "
+                             "first (e.g. nibabel's img.slicer[..., 0, 0])")
     if img.GetDimension() == 4:
         size = img.GetSize()
         img = img[:, :, :, _volume_index(source, size[3], volume, size[:3], fmt)]
