@@ -691,7 +691,7 @@ class VolumeRenderer:
                   if g.albedo_grid is not None else [])
         if values and (min(values) < 0.0 or max(values) > 1.0):  # Mitsuba takes any albedo, silently
             warnings.warn(
-                f"the medium of {g.shape_id or 'the volume'!r} has an albedo outside [0, 1] ("
+                f"the medium{' of ' + repr(g.shape_id) if g.shape_id else ''} has an albedo outside [0, 1] ("
                 + (f"{min(values):g} to {max(values):g}" if len(values) > 1 else f"{values[0]:g}")
                 + "): an albedo is the share of the extinction that scatters (sigma_s / sigma_t); raycast "
                 "scatters it as given (a negative albedo takes light away, one above 1 scatters more than the "
