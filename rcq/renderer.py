@@ -560,7 +560,8 @@ class VolumeRenderer:
         data changed."""
         shapes = volume_shapes(scene)
         media = [mi.traverse(shape.interior_medium()) for shape in shapes]
-        tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value") if k in p]
+        tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value", "sigma_t.value.values")
+                   if k in p]
         # a new data array has a new JIT index; a homogeneous sigma_t (one value) is keyed by its value
         # the media's scale and constant albedo too: params.update() of either changes the image (a Python
         # float; a one-value array, which params.update() overwrites in place: read as values). The albedo

@@ -482,3 +482,60 @@ def test_a_nifti_vector_field_without_its_intent_is_read_one_component_at_a_time
         assert np.allclose(scan.affine, _oblique_affine(), rtol=0, atol=1e-5), scan.affine
     with pytest.raises(SceneError, match=r"3 volumes of \(12, 9, 5\).*--volume K, K from 0 to 2"):
         read_scan(str(path))
+
+
+def _chain(exc) -> str:
+    """The words of an exception and of every one behind it (Dr.Jit wraps a plugin's error in its own)."""
+    out, seen = [], set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        out.append(str(exc))
+        exc = exc.__cause__ or exc.__context__
+    return " | ".join(out)
+
+
+@pytest.mark.skipif("llvm_ad_spectral" not in __import__("mitsuba").variants(), reason="no llvm_ad_spectral")
+def test_a_constant_rgb_or_spectrum_is_read_by_its_values_in_a_spectral_variant():
+    """A Mitsuba user in ``llvm_ad_spectral`` writes a homogeneous medium's extinction as ``<rgb name="sigma_t"
+    value="0.5, 0.5, 0.5"/>`` (or a constvolume's), its albedo as ``<rgb value="0.5, 0.5, 0.5"/>``. In spectral
+    variants Mitsuba stores an <rgb> as the sigmoid coefficients of its spectrum (0.5 grey: (0, 0, 0)), and
+    rcq read those as the values. Before: the extinction was 0 (the sphere invisible: image mean 0.989, the
+    float's 0.850), the albedo 0 (rendered as absorption alone, silently, where volpath scatters: 0.922), and
+    a <spectrum> of several wavelengths failed with "rcq: error: 'sigma_t.value.value'" (a KeyError). Now
+    the spectrum is read at 360 to 830 nm: the <rgb> grey renders the image of <float value="0.5"/> bit for
+    bit (heterogeneous constvolume alike); the albedo 0.5 is refused as single scattering in a spectral
+    variant (README); the spectrum of several values is refused, naming its range and the float to write."""
+    import mitsuba as mi
+
+    import rcq
+
+    T = mi.ScalarTransform4f
+
+    def render(medium):
+        return np.array(mi.render(mi.load_dict({
+            "type": "scene", "integrator": {"type": "raycast"},
+            "sensor": {"type": "perspective", "fov": 40, "film": {"type": "hdrfilm", "width": 8, "height": 8},
+                       "to_world": T().look_at(origin=[1, 2, 4], target=[0, 0, 0], up=[0, 1, 0])},
+            "env": {"type": "constant"},
+            "ball": {"type": "sphere", "bsdf": {"type": "null"}, "interior": medium}}), spp=4, seed=1))
+
+    grey = {"type": "rgb", "value": [0.5, 0.5, 0.5]}
+    try:
+        rcq.set_variant("llvm_ad_spectral")
+        want = render({"type": "homogeneous", "sigma_t": 0.5, "albedo": 0.0})
+        assert want.mean() < 0.95, want.mean()  # the sphere is seen
+        got = render({"type": "homogeneous", "sigma_t": grey, "albedo": 0.0})
+        assert np.array_equal(got, want)
+        box = {"type": "constvolume", "value": grey, "to_world": T().translate([-1, -1, -1]) @ T().scale(2)}
+        assert np.array_equal(render({"type": "heterogeneous", "sigma_t": box, "albedo": 0.0}), want)
+        with pytest.raises(Exception) as e:
+            render({"type": "homogeneous", "sigma_t": 0.5, "albedo": grey})
+        assert "single scattering" in _chain(e.value), _chain(e.value)
+        with pytest.raises(Exception) as e:
+            render({"type": "homogeneous", "albedo": 0.0,
+                    "sigma_t": {"type": "spectrum", "value": [(400, 1.0), (700, 2.0)]}})
+        said = _chain(e.value)
+        assert "needs one finite 'sigma_t' value" in said and "varies from 0 to 1.98" in said \
+            and "360 to 830 nm" in said, said
+    finally:
+        rcq.set_variant("llvm_ad_rgb")

@@ -361,12 +361,44 @@ def _check_outward(scene, shapes) -> None:
                 "them out again (a mesh: reverse its faces' winding)")
 
 
+def _constant_key(params, name: str) -> str | None:
+    """The ``mi.traverse`` key of a medium's constant ``name`` (``'sigma_t'``, ``'albedo'``: a float, an
+    ``<rgb>``, a ``<spectrum>``, a constvolume), or None where it is none: ``name.value.value`` (a uniform
+    spectrum; an ``<rgb>``), or, in spectral variants, ``name.value.values`` of a ``<spectrum>`` of several
+    wavelengths."""
+    if f"{name}.value.value" in params:
+        return f"{name}.value.value"
+    return next((k for k in params.keys() if k.startswith(f"{name}.value.")), None)
+
+
+#: the wavelengths (nm) a constant spectrum is read at in spectral variants: Mitsuba's visible range
+_WAVELENGTHS = np.linspace(360.0, 830.0, 96)
+
+
+def constant_values(params, name: str) -> np.ndarray | None:
+    """The values of a medium's constant ``name`` (:func:`_constant_key`), or None where it is no constant. In
+    RGB and mono variants its channels as Mitsuba holds them; in spectral variants the spectrum evaluated at
+    :data:`_WAVELENGTHS`, since its parameters are not its values there (an ``<rgb>``'s are the sigmoid
+    coefficients of its spectrum: 0.5 grey is (0, 0, 0), read before as an extinction or albedo of 0; a
+    ``<spectrum>``'s, its samples): a flat spectrum is then its one value at every wavelength."""
+    key = _constant_key(params, name)
+    if key is None:
+        return None
+    if not mi.is_spectral:
+        return np.array(params[key], dtype=np.float64).ravel()
+    texture = params.properties[key][2]
+    n = _WAVELENGTHS.size // 4  # mi.Spectrum holds 4 wavelengths per lane
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.wavelengths = mi.Spectrum(*(mi.Float(_WAVELENGTHS[i::4].astype(np.float32)) for i in range(4)))
+    return np.array(texture.eval(si), dtype=np.float64).ravel()
+
+
 def _constvolume_box(params):
     """The world box of a heterogeneous medium's ``constvolume`` sigma_t (its ``to_world``'s unit cube made
     axis-aligned, ``Volume::update_bbox``), or None where its sigma_t is no such volume. Mitsuba's medium is
     there alone (``HeterogeneousMedium::intersect_aabb`` is ``m_sigmat->bbox().ray_intersect``: with the
     default to_world, world [0, 1]^3, whatever the shape)."""
-    node = params.properties["sigma_t.value.value"][2]  # the constvolume's 'value' (a texture)
+    node = params.properties[_constant_key(params, "sigma_t")][2]  # the constvolume's 'value' (a texture)
     vol = params.hierarchy.get(node, (None, 0))[0]
     return vol.bbox() if isinstance(vol, mi.Volume) else None
 
@@ -375,12 +407,21 @@ def _homogeneous(shape, med, params, box=None) -> tuple[np.ndarray, np.ndarray]:
     """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
     give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`). ``box``: the
     grid's box instead (a heterogeneous medium's constvolume: :func:`_constvolume_box`)."""
-    sigma = np.array(params["sigma_t.value.value"], dtype=np.float64).ravel()
+    sigma = constant_values(params, "sigma_t")
     if sigma.size > 1 and np.all(sigma == sigma[0]):  # a grey <rgb name="sigma_t" value="0.8"/>: one value
         sigma = sigma[:1]
     if sigma.size != 1 or not np.isfinite(sigma[0]):
         who = f" (shape {shape.id()!r})" if shape.id() else ""
         fix = ""
+        if mi.is_spectral and sigma.size > 1 and np.all(np.isfinite(sigma)):
+            # its spectrum read at the visible wavelengths: a coloured <rgb>, a <spectrum> of several values
+            raise SceneError(
+                f"{'a homogeneous medium' if box is None else 'a heterogeneous medium' + chr(39) + 's constvolume'}"
+                f" needs one finite 'sigma_t' value{who}; in the spectral variant {mi.variant()!r} its spectrum "
+                f"varies from {sigma.min():.6g} to {sigma.max():.6g} over {_WAVELENGTHS[0]:g} to "
+                f"{_WAVELENGTHS[-1]:g} nm, and the ray caster needs one extinction at every wavelength: give "
+                f"one value, e.g. <float name=\"sigma_t\" value=\"{sigma.mean():.6g}\"/> (its mean), or a "
+                "gridvolume's one channel")
         if sigma.size > 1 and np.all(np.isfinite(sigma)):
             # a flat <spectrum> comes out uneven in RGB variants (400:1, 700:1 -> 0.995342, 0.999756, 0.994909):
             # what to write is the one value meant (their mean here), not "..."
@@ -672,9 +713,9 @@ def _albedo(params, default):
             grey = "mean"  # channels within GREY_ALBEDO_SPREAD of each other in every voxel: their mean scatters
         return None, None, ((x, y, z), float(flat.min()), float(flat.max()), float(flat.mean(dtype=np.float64)),
                             grey)
-    if "albedo.value.value" not in params:
+    values = constant_values(params, "albedo")
+    if values is None:
         return default, None, None
-    values = np.array(params["albedo.value.value"], dtype=np.float64).ravel()
     if not np.all(np.isfinite(values)):  # as the scale: NaN would make every scattering pixel NaN
         raise SceneError(f"the medium's 'albedo' must be finite (got {', '.join(f'{v:g}' for v in values)})")
     return (*_constant_albedo(values), None)
@@ -745,7 +786,7 @@ def _grid_of(shape, data_format: str) -> Grid:
     # a heterogeneous medium's constvolume sigma_t: one value in the volume's box (within the shape), as volpath
     # has it; a one-voxel grid over that box, as a homogeneous medium's over its shape's
     const_box = _constvolume_box(params) if not homogeneous and "sigma_t.data" not in params \
-        and "sigma_t.value.value" in params else None
+        and _constant_key(params, "sigma_t") is not None else None
     device = None  # the data's values on the device (a gridvolume's), for the lookup made there
     if homogeneous or const_box is not None:
         data, to_local = _homogeneous(shape, med, params, const_box)
