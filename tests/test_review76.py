@@ -58,7 +58,7 @@ def test_a_nifti_with_a_negative_pixdim_is_placed_by_its_affine_as_nibabel_reads
     of pixdim values" was printed on stderr. Now: the scan is placed by the affine nibabel (FSL, SPM) reads
     (its |pixdim|: the sform, the qform, or diag(-0.7, 1.3, 2.5) with the centre's offset), within 1e-6 mm,
     spacing (0.7, 1.3, 2.5), the voxels in nibabel's order; one rcq warning names the negative pixdim and
-    that ITK (Slicer) mirrors the scan along x; nothing of nibabel's on stderr."""
+    that ITK's reader mirrors the scan along x; nothing of nibabel's on stderr."""
     from rcq.io.readers import read_scan
 
     path = tmp_path / "neg.nii"

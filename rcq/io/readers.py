@@ -342,13 +342,13 @@ def _nifti_affine(path: str):
                       stacklevel=3)
     if pixdim is not None and np.any(pixdim < 0):
         # NIfTI allows no negative voxel size: nibabel (FSL, SPM, nilearn) takes its magnitude (the sform, or the
-        # qform with |pixdim|); ITK (Slicer, ITK-SNAP) turns that axis round, the image mirrored along it
+        # qform with |pixdim|); ITK's reader turns that axis round, the image mirrored along it
         axes = ", ".join("xyz"[i] for i in np.flatnonzero(pixdim < 0))
         sizes = [float(f"{v:.6g}") for v in pixdim]
         warnings.warn(f"scan {path!r}: its header's voxel size (pixdim) is negative along {axes} ({sizes}), "
                       "which NIfTI does not allow: placed by its affine with the sizes' magnitudes, as nibabel, "
-                      "FSL and SPM read it (ITK, and so Slicer, mirrors the scan along that axis); if the axis "
-                      "is meant to be flipped, write the flip into the affine and "
+                      "FSL and SPM read it (ITK's reader, measured in SimpleITK 2.5, mirrors the scan along that "
+                      "axis); if the axis is meant to be flipped, write the flip into the affine and "
                       "positive sizes into the header (nibabel: img.set_sform(affine); "
                       "img.header.set_zooms(abs sizes))", stacklevel=3)
     if not np.all(np.isfinite(affine)):
