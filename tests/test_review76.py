@@ -504,7 +504,9 @@ def test_a_constant_rgb_or_spectrum_is_read_by_its_values_in_a_spectral_variant(
     a <spectrum> of several wavelengths failed with "rcq: error: 'sigma_t.value.value'" (a KeyError). Now
     the spectrum is read at 360 to 830 nm: the <rgb> grey renders the image of <float value="0.5"/> bit for
     bit (heterogeneous constvolume alike); the albedo 0.5 is refused as single scattering in a spectral
-    variant (README); the spectrum of several values is refused, naming its range and the float to write."""
+    variant (README); the spectrum of several values is refused, naming its range and the float to write. An
+    RGB albedo gridvolume (stored there as coefficients and a scale) of black renders as albedo 0, without the
+    "albedo outside [0, 1] (-8192 to 0)" this review's albedo warning first gave it."""
     import mitsuba as mi
 
     import rcq
@@ -537,5 +539,19 @@ def test_a_constant_rgb_or_spectrum_is_read_by_its_values_in_a_spectral_variant(
         said = _chain(e.value)
         assert "needs one finite 'sigma_t' value" in said and "varies from 0 to 1.98" in said \
             and "360 to 830 nm" in said, said
+        # an RGB albedo grid: Mitsuba stores sigmoid coefficients and a scale per voxel there (black's read
+        # as an albedo from -8192 to 0): black renders as albedo 0 does, unwarned; a colour is refused
+        for rgb, refused in ((0.0, False), (0.5, True)):
+            grid = {"type": "gridvolume", "grid": mi.VolumeGrid(np.full((2, 2, 2, 3), rgb, np.float32))}
+            medium = {"type": "homogeneous", "sigma_t": 0.5, "albedo": grid}
+            if refused:
+                with pytest.raises(Exception) as e:
+                    render(medium)
+                assert "single scattering" in _chain(e.value), _chain(e.value)
+                continue
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                assert np.array_equal(render(medium), want)
+            assert not [w for w in caught if "albedo" in str(w.message)], [str(w.message) for w in caught]
     finally:
         rcq.set_variant("llvm_ad_rgb")

@@ -699,6 +699,12 @@ def _albedo(params, default):
     if "albedo.data" in params:
         values = _host_values(params["albedo.data"])  # min and max exact; the mean in float64
         flat = values.reshape(-1, values.shape[-1]) if values.ndim == 4 else values.reshape(-1, 1)
+        if mi.is_spectral and flat.shape[1] == 4:
+            # an RGB grid in a spectral variant: Mitsuba stores each voxel's spectrum as three sigmoid
+            # coefficients and a scale, twice its largest channel (src/volumes/grid.cpp), not its values (the
+            # coefficients of black read as an albedo from -8192 to 0): the largest channel stands for it
+            # (single scattering, which needs more, is refused in spectral variants)
+            flat = np.ascontiguousarray(flat[:, 3:]) / 2.0
         if flat.size == 0:
             return None, None, None
         lo, hi = flat.min(0), flat.max(0)
