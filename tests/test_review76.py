@@ -506,7 +506,9 @@ def test_a_constant_rgb_or_spectrum_is_read_by_its_values_in_a_spectral_variant(
     bit (heterogeneous constvolume alike); the albedo 0.5 is refused as single scattering in a spectral
     variant (README); the spectrum of several values is refused, naming its range and the float to write. An
     RGB albedo gridvolume (stored there as coefficients and a scale) of black renders as albedo 0, without the
-    "albedo outside [0, 1] (-8192 to 0)" this review's albedo warning first gave it."""
+    "albedo outside [0, 1] (-8192 to 0)" this review's albedo warning first gave it. A grey 3-channel sigma_t
+    grid, refused as "4 channels ... these differ", is refused as the RGB grid it is, saying to write one
+    channel (rcq reads one-channel grids there)."""
     import mitsuba as mi
 
     import rcq
@@ -553,5 +555,11 @@ def test_a_constant_rgb_or_spectrum_is_read_by_its_values_in_a_spectral_variant(
                 warnings.simplefilter("always")
                 assert np.array_equal(render(medium), want)
             assert not [w for w in caught if "albedo" in str(w.message)], [str(w.message) for w in caught]
+        # a grey RGB sigma_t grid (3 equal channels): before, "has 4 channels ... these differ"
+        with pytest.raises(Exception) as e:
+            render({"type": "heterogeneous", "albedo": 0.0, "sigma_t": {
+                "type": "gridvolume", "grid": mi.VolumeGrid(np.full((2, 2, 2, 3), 0.7, np.float32))}})
+        said = _chain(e.value)
+        assert "is an RGB grid (its channels are equal: a grey field)" in said and "one channel" in said, said
     finally:
         rcq.set_variant("llvm_ad_rgb")
