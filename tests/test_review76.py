@@ -482,6 +482,13 @@ def test_a_nifti_vector_field_without_its_intent_is_read_one_component_at_a_time
         assert np.allclose(scan.affine, _oblique_affine(), rtol=0, atol=1e-5), scan.affine
     with pytest.raises(SceneError, match=r"3 volumes of \(12, 9, 5\).*--volume K, K from 0 to 2"):
         read_scan(str(path))
+    # with the vector intent and 2 time points (x, y, z, 2, 3): ITK's 4D image of 3 components. Before: "convert
+    # it to one channel first" alone (--volume refused either way); now it says how to save one of them
+    img = nib.Nifti1Image(rng.random((12, 9, 5, 2, 3)).astype(np.float32), _oblique_affine())
+    img.header.set_intent("vector")
+    nib.save(img, str(tmp_path / "series.nii.gz"))
+    with pytest.raises(SceneError, match=r"3 components per voxel.*also 4D \(2 volumes\).*\[:, :, :, T, K\]"):
+        read_scan(str(tmp_path / "series.nii.gz"), volume=1)
 
 
 def _chain(exc) -> str:

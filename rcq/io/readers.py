@@ -271,8 +271,11 @@ def _from_sitk(img, source: str, fmt: str, volume=None) -> Scan:
     components = img.GetNumberOfComponentsPerPixel()
     if components != 1:
         if volume is None or img.GetDimension() == 4 or fmt == "dicom":
-            pick = "" if fmt == "dicom" or img.GetDimension() == 4 else \
-                f"pick one with --volume K, K from 0 to {components - 1} (Python: read_scan(path, volume=K)), or "
+            pick = "" if fmt == "dicom" else (
+                f"it is also 4D ({img.GetSize()[3]} volumes), which --volume cannot pick together with a "
+                "component: save one component of one volume (nibabel: img.get_fdata()[:, :, :, T, K]), or "
+                if img.GetDimension() == 4 else
+                f"pick one with --volume K, K from 0 to {components - 1} (Python: read_scan(path, volume=K)), or ")
             raise SceneError(f"scan {source!r} has {components} components per voxel (a vector or colour image); "
                              f"rcq renders scalar volumes: {pick}convert it to one channel first")
         img = sitk.VectorIndexSelectionCast(img, _volume_index(source, components, volume, img.GetSize(), fmt))
