@@ -466,7 +466,8 @@ def test_a_nifti_vector_field_without_its_intent_is_read_one_component_at_a_time
     volumes", and with ``--volume 2`` "is 5D, one volume: 'volume' (--volume) picks one volume of a 4D
     scan; leave it out", which contradicts itself. Now its one-voxel time axis is dropped and ``volume=K``
     picks component K as of a 4D scan: the voxels are nibabel's ``data[..., 0, K]`` exactly, placed by the
-    oblique affine (within 1e-5 mm); without ``volume`` the refusal names the 3 volumes and --volume."""
+    oblique affine (within 1e-5 mm); without ``volume`` the refusal names the 3 volumes and --volume. A vector
+    series (x, y, z, 2, 3) with the intent, which --volume cannot pick, is refused saying how to save one."""
     import nibabel as nib
 
     from rcq.errors import SceneError
