@@ -563,6 +563,13 @@ def test_a_constant_rgb_or_spectrum_is_read_by_its_values_in_a_spectral_variant(
                 warnings.simplefilter("always")
                 assert np.array_equal(render(medium), want)
             assert not [w for w in caught if "albedo" in str(w.message)], [str(w.message) for w in caught]
+        # an albedo that varies with wavelength: before, an irregular <spectrum> (0 below 400 nm) was read as its
+        # value at 360 nm, 0, and rendered as absorption alone; a coloured <rgb> was refused listing 96 values
+        # as its "RGB albedo"
+        for alb in ({"type": "spectrum", "value": [(400, 0.2), (700, 0.6)]}, {"type": "rgb", "value": [0.2, 0.5, 0.6]}):
+            with pytest.raises(Exception) as e:
+                render({"type": "homogeneous", "sigma_t": 0.5, "albedo": alb})
+            assert "is spectral: single scattering works in RGB" in _chain(e.value), _chain(e.value)
         # a grey RGB sigma_t grid (3 equal channels): before, "has 4 channels ... these differ"
         with pytest.raises(Exception) as e:
             render({"type": "heterogeneous", "albedo": 0.0, "sigma_t": {

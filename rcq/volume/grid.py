@@ -724,6 +724,11 @@ def _albedo(params, default):
         return default, None, None
     if not np.all(np.isfinite(values)):  # as the scale: NaN would make every scattering pixel NaN
         raise SceneError(f"the medium's 'albedo' must be finite (got {', '.join(f'{v:g}' for v in values)})")
+    if mi.is_spectral and values.size > 1 and np.ptp(values) > 0:
+        # its spectrum at the visible wavelengths (not RGB channels): whether it scatters is its largest value
+        # (an irregular spectrum is 0 beyond its wavelengths: its first value was taken, 0 at 360 nm, and the
+        # medium rendered as absorbing alone, silently); single scattering is refused in spectral variants
+        return float(values.max()), None, None
     return (*_constant_albedo(values), None)
 
 
