@@ -514,7 +514,9 @@ def test_a_constant_rgb_or_spectrum_is_read_by_its_values_in_a_spectral_variant(
     bit (heterogeneous constvolume alike); the albedo 0.5 is refused as single scattering in a spectral
     variant (README); the spectrum of several values is refused, naming its range and the float to write. An
     RGB albedo gridvolume (stored there as coefficients and a scale) of black renders as albedo 0, without the
-    "albedo outside [0, 1] (-8192 to 0)" this review's albedo warning first gave it. A grey 3-channel sigma_t
+    "albedo outside [0, 1] (-8192 to 0)" this review's albedo warning first gave it. An albedo that varies with
+    wavelength (an irregular <spectrum>, read before as absorption alone; a coloured <rgb>) is refused as single
+    scattering in a spectral variant. A grey 3-channel sigma_t
     grid, refused as "4 channels ... these differ", is refused as the RGB grid it is, saying to write one
     channel (rcq reads one-channel grids there)."""
     import mitsuba as mi
