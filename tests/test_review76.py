@@ -103,8 +103,8 @@ def test_a_heterogeneous_medium_with_a_constvolume_sigma_t_fills_the_volumes_box
       1, within 1e-5; the value set to 3 through ``params.update()``: exp(-3);
     * a unit sphere holding a constvolume of 1.5, perspective view, 16 x 16: raycast's image mean (64 spp)
       within 0.003 of volpath's (256 spp; four seeds of each: 0.8533 to 0.8539 against 0.8527 to 0.8546
-      for a rotated, scaled constvolume; 0.9392 against 0.9373 for the float's [0, 1]^3), and 0.03 and
-      more from the homogeneous medium the old message advised (0.758)."""
+      for a rotated, scaled constvolume; 0.9363 to 0.9367 against 0.9356 to 0.9373 for the float's
+      [0, 1]^3), and 0.03 and more from the homogeneous medium the old message advised (0.758)."""
     import mitsuba as mi
 
     T = mi.ScalarTransform4f
