@@ -50,9 +50,18 @@ def _defines(pairs, flag: str = "-D") -> dict:
 
 
 def _one_line(text: str) -> str:
-    """Mitsuba's multi-line messages as one line, their header kept, ``[file.cpp:123]`` markers dropped."""
+    """Mitsuba's multi-line messages as one line, their header kept, ``[file.cpp:123]`` markers dropped. An
+    error raised while Mitsuba builds a Python plugin (raycast's base class refusing a property's type) holds
+    Python's traceback: its frames are dropped, the exception's own words kept, as Mitsuba says them of a C++
+    plugin (volpath)."""
     import re
 
+    head, cut, tail = text.partition("Traceback (most recent call last):")
+    if cut:
+        frames = tail.strip().splitlines()
+        last = max((i for i, ln in enumerate(frames) if re.match(r"[A-Za-z_][\w.]*: ", ln)), default=None)
+        if last is not None:
+            text = head + re.sub(r"^[A-Za-z_][\w.]*: ", "", "\n".join(frames[last:]))
     lines = [re.sub(r"\[[\w./-]+\.(?:cpp|h):\d+\]\s*", "", ln).strip() for ln in text.strip().splitlines()]
     return " ".join(ln for ln in lines if ln)
 
@@ -389,10 +398,10 @@ def _raycast(args, scene_file: str | None = None) -> dict:
     opts = {k: _typed(v) for k, v in given.items()}
     if scene_file is not None:
         from rcq.errors import OptionError
-        from rcq.io.scene import scene_defaults
+        from rcq.io.scene import scene_parameters
         from rcq.options import BY_NAME
 
-        defaults = [k for k in opts if k not in BY_NAME and k in scene_defaults(scene_file)]
+        defaults = [k for k in opts if k not in BY_NAME and k in scene_parameters(scene_file)]
         if defaults:
             raise OptionError(f"--raycast {', '.join(map(repr, defaults))}: not a raycast option but a <default> "
                               f"of {os.path.basename(scene_file)!r}: fill it with "

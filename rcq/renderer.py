@@ -562,7 +562,8 @@ class VolumeRenderer:
         data changed."""
         shapes = volume_shapes(scene)
         media = [mi.traverse(shape.interior_medium()) for shape in shapes]
-        tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value") if k in p]
+        tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value", "sigma_t.value.values")
+                   if k in p]
         # a new data array has a new JIT index; a homogeneous sigma_t (one value) is keyed by its value
         # the media's scale and constant albedo too: params.update() of either changes the image (a Python
         # float; a one-value array, which params.update() overwrites in place: read as values). The albedo
@@ -688,6 +689,19 @@ class VolumeRenderer:
             )
         albedo = g.albedo_max  # an albedo grid's largest value
         said = f"{albedo:g}" if g.albedo is not None else f"up to {albedo:g}"
+        values = ([float(v) for v in g.albedo_rgb] if g.albedo_rgb is not None else [float(g.albedo)]
+                  if g.albedo is not None else [float(g.albedo_grid[1]), float(g.albedo_grid[2])]
+                  if g.albedo_grid is not None else [])
+        if values and (min(values) < 0.0 or max(values) > 1.0):  # Mitsuba takes any albedo, silently
+            warnings.warn(
+                f"the medium{' of ' + repr(g.shape_id) if g.shape_id else ''} has an albedo outside [0, 1] ("
+                + (f"{min(values):g} to {max(values):g}" if len(values) > 1 else f"{values[0]:g}")
+                + "): an albedo is the share of the extinction that scatters (sigma_s / sigma_t); raycast "
+                "scatters it as given (a negative albedo takes light away, one above 1 scatters more than the "
+                "medium takes out of the ray, and volpath's multiple scattering then differs from raycast by far "
+                "more than a physical medium's); give an albedo in [0, 1]",
+                stacklevel=3,
+            )
         if albedo and not scene_lights(scene, "scattering") and scene.environment() is None:
             warnings.warn(
                 f"albedo {said} but no emitter that physical mode scatters ('directional', 'point', "
@@ -701,13 +715,15 @@ class VolumeRenderer:
                 stacklevel=3,
             )
         f = self.options.samples_per_voxel
-        if albedo and g.medium is not None and g.medium.is_homogeneous() and f < HOMOGENEOUS_SCATTER_F and (
+        one_voxel = g.medium is not None and (g.medium.is_homogeneous() or tuple(g.resolution) == (1, 1, 1))
+        if albedo and one_voxel and f < HOMOGENEOUS_SCATTER_F and (
                 self._volume_lights(g, scene_lights(scene, "scattering"))
                 or (scene.environment() is not None and self.options.env_samples > 0)):
             # its one voxel is its shape's box: f samples across the whole medium
+            kind, box = ("homogeneous", "its shape") if g.medium.is_homogeneous() else ("one-voxel", "its sigma_t")
             warnings.warn(
-                f"the homogeneous medium of {g.shape_id or 'a shape'!r} scatters (albedo {said}) and is "
-                f"one voxel, its shape's box ({g.voxel_length:.3g} across): samples_per_voxel={f:g} takes "
+                f"the {kind} medium of {g.shape_id or 'a shape'!r} scatters (albedo {said}) and is one voxel, "
+                f"{box}'s box ({g.voxel_length:.3g} across): samples_per_voxel={f:g} takes "
                 f"{f:g} samples across it, too few for its single scattering (2 gave a sphere's 19 % less light "
                 f"than volpath, 16 gave 0.5 %); set samples_per_voxel to {HOMOGENEOUS_SCATTER_F:g} or more",
                 stacklevel=3,
@@ -1010,8 +1026,8 @@ class VolumeRenderer:
             opts = opts.for_volume(grid.shape_id)  # the TF the image is rendered with
         _check_tf_arrays(opts, inputs)
         if "sigma_t.value.value" in inputs:
-            raise OptionError("gradients of a homogeneous medium's sigma_t are not supported: use a "
-                              "'gridvolume' sigma_t (one voxel is enough)")
+            raise OptionError("gradients of a homogeneous medium's sigma_t (or a constvolume's) are not "
+                              "supported: use a 'gridvolume' sigma_t (one voxel is enough)")
         return opts
 
     def check_gradients(self, scene) -> None:

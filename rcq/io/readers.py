@@ -271,12 +271,25 @@ def _from_sitk(img, source: str, fmt: str, volume=None) -> Scan:
     components = img.GetNumberOfComponentsPerPixel()
     if components != 1:
         if volume is None or img.GetDimension() == 4 or fmt == "dicom":
-            pick = "" if fmt == "dicom" or img.GetDimension() == 4 else \
-                f"pick one with --volume K, K from 0 to {components - 1} (Python: read_scan(path, volume=K)), or "
+            pick = "" if fmt == "dicom" else (
+                f"it is also 4D ({img.GetSize()[3]} volumes), which --volume cannot pick together with a "
+                "component: save one component of one volume (nibabel: img.get_fdata()[:, :, :, T, K]), or "
+                if img.GetDimension() == 4 else
+                f"pick one with --volume K, K from 0 to {components - 1} (Python: read_scan(path, volume=K)), or ")
             raise SceneError(f"scan {source!r} has {components} components per voxel (a vector or colour image); "
                              f"rcq renders scalar volumes: {pick}convert it to one channel first")
         img = sitk.VectorIndexSelectionCast(img, _volume_index(source, components, volume, img.GetSize(), fmt))
         volume = None  # used: the component
+    if img.GetDimension() > 4:
+        # a NIfTI of (x, y, z, 1, 3) (a vector field saved without the vector intent: ITK reads a 5D image):
+        # its axes of one voxel beyond the third dropped (ITK's Extract, the geometry kept), the one left picked
+        # by 'volume' as a 4D scan's
+        size = img.GetSize()
+        img = sitk.Extract(img, [n if a < 3 or n > 1 else 0 for a, n in enumerate(size)], [0] * len(size))
+        if img.GetDimension() > 4:
+            raise SceneError(f"scan {source!r} is {len(size)}D (sizes {tuple(size)}): rcq renders one 3D volume, "
+                             "and 'volume' (--volume) picks along one axis beyond the third; extract one volume "
+                             "first (e.g. nibabel's img.slicer[..., 0, 0])")
     if img.GetDimension() == 4:
         size = img.GetSize()
         img = img[:, :, :, _volume_index(source, size[3], volume, size[:3], fmt)]
@@ -301,11 +314,19 @@ def _nifti_affine(path: str):
 
     try:
         import nibabel as nib
+        from nibabel.imageglobals import logger
 
-        with warnings.catch_warnings():  # a degenerate header's NumPy warnings: ITK's geometry then stands
-            warnings.simplefilter("ignore")
-            img = nib.load(path)
-            affine = np.asarray(img.affine, dtype=np.float64)
+        # a degenerate header's NumPy warnings: ITK's geometry then stands; nibabel's own log line on stderr for
+        # a negative pixdim ("pixdim[1,2,3] should be positive; setting to abs of pixdim values"): said below
+        # (its LoggingOutputSuppressor removes the handlers, and Python's last-resort handler prints it still)
+        disabled, logger.disabled = logger.disabled, True
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                img = nib.load(path)
+                affine = np.asarray(img.affine, dtype=np.float64)
+        finally:
+            logger.disabled = disabled
         unit = img.header.get_xyzt_units()[0] if hasattr(img.header, "get_xyzt_units") else "mm"
         pixdim = None
         if "pixdim" in img.header:  # as the file has it: nibabel's header check sets a 0 to 1 (on stderr only)
@@ -322,6 +343,17 @@ def _nifti_affine(path: str):
                       "1 mm there, as ITK and nibabel do; if that is not the scan's spacing, correct the header "
                       "(nibabel: img.header.set_zooms(...)) or save the volume as .npy and give --spacing",
                       stacklevel=3)
+    if pixdim is not None and np.any(pixdim < 0):
+        # NIfTI allows no negative voxel size: nibabel (FSL, SPM, nilearn) takes its magnitude (the sform, or the
+        # qform with |pixdim|); ITK's reader turns that axis round, the image mirrored along it
+        axes = ", ".join("xyz"[i] for i in np.flatnonzero(pixdim < 0))
+        sizes = [float(f"{v:.6g}") for v in pixdim]
+        warnings.warn(f"scan {path!r}: its header's voxel size (pixdim) is negative along {axes} ({sizes}), "
+                      "which NIfTI does not allow: placed by its affine with the sizes' magnitudes, as nibabel, "
+                      "FSL and SPM read it (ITK's reader, measured in SimpleITK 2.5, mirrors the scan along that "
+                      "axis); if the axis is meant to be flipped, write the flip into the affine and "
+                      "positive sizes into the header (nibabel: img.set_sform(affine); "
+                      "img.header.set_zooms(abs sizes))", stacklevel=3)
     if not np.all(np.isfinite(affine)):
         # a converter's NaN in the sform: ITK's directions hold it too (rcq refuses a non-finite placement), so
         # the qform places it where it is finite (NIfTI's method 2; with qform_code 0 the same numbers give
@@ -613,6 +645,15 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
     except OSError:
         return scan
     _warn_nrrd_unknown_spacing(path, fields)
+    _warn_nrrd_space(path, fields)
+    # a patient space with time (right-anterior-superior-time, ...: a 4D world, time its 4th axis): ITK's
+    # reader ignores the space there and takes the axes as LPS (measured, SimpleITK 2.5: a RAS-time file's
+    # scan mirrored in x and y); placed here as the space says
+    flip = _NRRD_TIME_SPACES.get(fields.get("space", "").strip().lower())
+    if flip is not None and not np.array_equal(flip, np.eye(3)):
+        m = np.eye(4)
+        m[:3, :3] = flip
+        scan = _with_affine(scan, m @ scan.affine)
     said = fields.get("space units")
     if not said and fields.get("units") and "space" not in fields and "space dimension" not in fields:
         # no world space: the axes' own units, those of their 'spacings' and 'axis mins' (teem's, a micro-CT's
@@ -636,6 +677,8 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
     if not said:
         return scan
     units = re.findall(r'"([^"]*)"', said) or said.split()
+    if flip is not None and len(units) == 4:  # a space with time: its three spatial axes' units, then time's
+        units = units[:3]
     if len(units) != 3 or any(u.strip().lower() not in UNITS_MM for u in units):
         raise SceneError(f"scan {path!r}: its header's space units {said!r} are not three of "
                          "mm, um (microns), nm, cm, m (one per axis, each quoted); rcq places a scan in "
@@ -645,6 +688,36 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
         return scan
     affine = np.diag(np.r_[f, 1.0]) @ scan.affine  # world axis by world axis (RAS and LPS share them)
     return _with_affine(scan, affine)
+
+
+#: NRRD spaces that name the patient's axes (NRRD's format definition, "space"); their time variants too
+_NRRD_PATIENT_SPACES = {"right-anterior-superior", "ras", "left-anterior-superior", "las",
+                        "left-posterior-superior", "lps", "right-anterior-superior-time", "rast",
+                        "left-anterior-superior-time", "last", "left-posterior-superior-time", "lpst"}
+
+
+#: NRRD's patient spaces with time, to the change ITK's reading (as LPS) needs: back to the file's own axes
+#: (LPS_TO_RAS), then to RAS by the space's own
+_NRRD_TIME_SPACES = {**dict.fromkeys(("right-anterior-superior-time", "rast"), np.diag([-1.0, -1.0, 1.0])),
+                     **dict.fromkeys(("left-anterior-superior-time", "last"), np.diag([1.0, -1.0, 1.0])),
+                     **dict.fromkeys(("left-posterior-superior-time", "lpst"), np.eye(3))}
+
+
+def _warn_nrrd_space(path: str, fields: dict) -> None:
+    """Say that a NRRD whose ``space`` names no patient axes (``scanner-xyz``, ``3D-right-handed``,
+    ``3D-left-handed``) is placed as ITK places it, its world axes taken as left-posterior-superior: ITK's
+    reader does so silently (measured, SimpleITK 2.5), and a left-handed frame read so is mirrored."""
+    import warnings
+
+    space = fields.get("space", "").strip()
+    if not space or space.lower() in _NRRD_PATIENT_SPACES:
+        return
+    mirrored = (" (a left-handed frame: read so, the scan is mirrored)" if "left-handed" in space.lower()
+                else "")
+    warnings.warn(f"scan {path!r}: its header's space {space!r} names no patient axes: its world axes are taken "
+                  f"as left-posterior-superior (LPS), as ITK's reader takes them{mirrored}; if they are the "
+                  "patient's right, anterior, superior, write 'space: right-anterior-superior' (or another of "
+                  "NRRD's patient spaces) in the header", stacklevel=3)
 
 
 def _warn_nrrd_unknown_spacing(path: str, fields: dict) -> None:
@@ -1955,7 +2028,12 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                 d, at = np.eye(nd), np.zeros(nd)  # as above: the affine places it
             if nd == 4:
                 at = at + d[:, 3] * reader.GetSpacing()[3] * _volume_index(path, reader.GetSize()[3], volume, ())
-            scan = Scan(data=fast[0], spacing=np.array(reader.GetSpacing()[:3]), source=path, format=fmt,
+            # a negative pixdim: ITK's ImageIO gives it as it is, and ITK's ImageFileReader (sitk.ReadImage) makes
+            # it positive with that axis's direction turned round (the same voxel-to-position map); so here
+            spc = np.array(reader.GetSpacing()[:3], dtype=np.float64)
+            d = d.copy()
+            d[:, :3] *= np.where(spc < 0, -1.0, 1.0)[None, :]
+            scan = Scan(data=fast[0], spacing=np.abs(spc), source=path, format=fmt,
                         origin=LPS_TO_RAS @ at[:3],
                         direction=LPS_TO_RAS @ d[:3, :3])
         if low.endswith((".nrrd", ".nhdr")):
