@@ -119,15 +119,70 @@ VARIANT = mi.variant()
 
 
 
-def _render_op_params(frame):
-    """The parameters Mitsuba's ``mi.render(scene, params)`` gave its render op (``mitsuba.python.util.
-    _RenderOp``), when ``frame`` is that op's ``eval`` calling the integrator's render; else None (a
-    render that no derivative follows, or another Mitsuba whose op looks otherwise: nothing refused)."""
-    op = frame.f_locals.get("self") if frame is not None and frame.f_code.co_name == "eval" else None
+def _render_op(frame, method: str = "eval"):
+    """Mitsuba's render op (``mitsuba.python.util._RenderOp``, which ``mi.render(scene, params)`` makes) when
+    ``frame`` is that op's ``method`` (``eval``: calling the integrator's render; ``backward``: its
+    render_backward); else None (a render that no derivative follows, or another Mitsuba whose op looks
+    otherwise)."""
+    op = frame.f_locals.get("self") if frame is not None and frame.f_code.co_name == method else None
     cls = getattr(sys.modules.get("mitsuba.python.util"), "_RenderOp", None)
-    if cls is None or not isinstance(op, cls):
+    return op if cls is not None and isinstance(op, cls) else None
+
+
+def _render_op_calling(frame, method: str):
+    """The render op whose ``method`` (``forward``, ``backward``) called a derivative, ``frame`` being the
+    derivative's caller (the decorators' wrappers between them are passed over); None where the derivative was
+    called otherwise."""
+    for _ in range(4):
+        if frame is None or frame.f_code.co_name == method:
+            return _render_op(frame, method)
+        frame = frame.f_back
+    return None
+
+
+def _as_int(value) -> int | None:
+    """A seed as mi.render holds it (a Python int or a one-entry ``mi.UInt32``) as an int; None otherwise."""
+    try:
+        return int(value[0]) if dr.is_array_v(value) else int(value)
+    except (TypeError, ValueError, IndexError, RuntimeError):
         return None
-    return getattr(op, "params", None)
+
+
+class _Held:
+    """A traversed value as a key part: its JIT variables' indices, the variables held (an in-place write
+    into a held variable copies it: a new index, and an index is not handed out again while held;
+    rcq.volume.grid.HeldArray), or the value itself where it has none (a Python float, a scalar transform)."""
+
+    __slots__ = ("ids", "held")
+
+    def __init__(self, value):
+        ids = dr.detail.collect_indices(value)
+        if ids:
+            self.ids, self.held = tuple(i & 0xFFFFFFFF for i in ids), dr.detach(value)
+        else:
+            try:
+                self.ids, self.held = ("value", np.asarray(value, dtype=np.float64).tobytes()), None
+            except (TypeError, ValueError):
+                self.ids, self.held = ("repr", repr(value)), None
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _Held) and other.ids == self.ids
+
+    def __hash__(self) -> int:
+        return hash(self.ids)
+
+
+def _held_values(params) -> tuple:
+    """Every value of a SceneParameters as a :class:`_Held` (without ``params[key]``, which notes the key as a
+    candidate of the next ``params.update()``)."""
+    if not hasattr(params, "properties"):
+        return ()
+    out = []
+    for key, (value, value_type, node, _) in params.properties.items():
+        if value_type is not None:
+            value = params.get_property(value, value_type, node)
+        out.append((key, _Held(value)))
+    return tuple(out)
 
 class RaycastIntegrator(mi.SamplingIntegrator):
     def __init__(self, props: mi.Properties):
@@ -140,6 +195,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # take turns while they trace. The kernels are recorded then, and run outside the lock.
         self._lock = threading.RLock()
         self._rendering = threading.local()  # render()'s depth in this thread (see render)
+        self._finals = None  # during a render a derivative of its rays may follow: sample()'s states (render)
+        self._keeping = False  # ... and they are kept (VolumeRenderer.keeps_final)
 
     @property
     def options(self) -> RaycastOptions:
@@ -259,6 +316,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         _refuse_other_variant(self)
         _refuse_frozen("a forward-mode derivative (render_forward)")
         self._refuse_underived(scene, params)
+        op, _ = self._calling_render_op(scene, sys._getframe(1), "forward", sensor, params)
+        if op is not None:  # mi.render's op: the derivative of the image it rendered, its rays
+            seed, spp = op.seed[0], op.spp[0]
         with dr.suspend_grad():
             film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
             with dr.resume_grad():
@@ -281,8 +341,20 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         _refuse_other_variant(self)
         _refuse_frozen("a reverse-mode derivative (render_backward)")
         self._refuse_underived(scene, params)
+        # mi.render's op: its own rays (the primal's seed and spp) and the final state its render kept of them
+        op, kept = self._calling_render_op(scene, sys._getframe(1), "backward", sensor, params)
+        final = None
+        if op is not None:
+            seed, spp = op.seed[0], op.spp[0]
+            if kept is not None:
+                self.renderer.grids(scene)
+                key, options, state = kept
+                if options is self.renderer.options and key == self._final_key(scene, sensor, params):
+                    final = state
         with dr.suspend_grad():
             film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
+            if final is not None and dr.width(final["T"]) != dr.width(pos):
+                final = None
             # The adjoint radiance of each ray: the splatting and weight division differentiated.
             with dr.resume_grad():
                 L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
@@ -298,10 +370,57 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             film.clear()
             del image, L, aovs
             self.renderer.backward(scene, ray, sampler, dL, daovs[0] if daovs else None,
-                                   drop_rest=self._drop_rest)
+                                   drop_rest=self._drop_rest, final=final)
 
     #: tests only: a replay without the colour still to come (to show that the tests detect it)
     _drop_rest = False
+
+    #: reverse mode through ``mi.render(scene, params)`` differentiates the image it rendered: the backward
+    #: pass replays the primal's own rays (its seed and spp), from the final state the render kept of them
+    #: where it is the primal march's bits (``VolumeRenderer.keeps_final``), so that no primal march runs
+    #: again. False (or a ``seed_grad`` / ``spp_grad`` of one's own given to ``mi.render``, or Monte Carlo
+    #: beyond the pixel samples and jitter: the environment's single scattering): Mitsuba's way, the
+    #: gradient of an independent image (other rays, from ``seed_grad``), its primal marched again.
+    primal_rays = True
+
+    def _replays_primal(self, op) -> bool:
+        """Whether the gradient of render op ``op`` replays its image's rays (see :attr:`primal_rays`): on,
+        and ``mi.render`` given no ``seed_grad`` but the one it derives from the seed, and no other
+        ``spp_grad``."""
+        if not self.primal_rays or op is None or not hasattr(op, "seed"):
+            return False
+        seed, seed_grad = (_as_int(v) for v in op.seed)
+        spp, spp_grad = (_as_int(v) for v in op.spp)
+        if seed is None or seed_grad is None or spp != spp_grad:
+            return False
+        return seed_grad == _as_int(mi.sample_tea_32(op.seed[0], 1)[0])
+
+    def _calling_render_op(self, scene, frame, method: str, sensor, params):
+        """``(op, kept)``: the render op whose ``method`` (``forward``, ``backward``) called this derivative,
+        ``frame`` being the derivative's caller, where its derivative replays the image's own rays
+        (:meth:`_replays_primal`, no Monte Carlo beyond the pixel samples and jitter:
+        :meth:`rcq.renderer.VolumeRenderer.random_beyond_pixels`, called with the op's own sensor and
+        parameters), else None (Mitsuba's seed_grad); and the final state its render kept (see :meth:`render`),
+        taken off the op whatever follows (used once: a second backward of a graph kept marches its primal;
+        forward mode needs none), else None."""
+        op = _render_op_calling(frame, method)
+        kept = getattr(op, "_rcq_final", None)
+        if kept is not None:
+            del op._rcq_final
+        if (op is None or op.integrator is not self or op.sensor is not sensor or op.params is not params
+                or getattr(op, "_rcq_passes", 1) != 1
+                or not self._replays_primal(op) or self.renderer.random_beyond_pixels(scene)):
+            return None, None
+        return op, kept
+
+    def _final_key(self, scene, sensor, params) -> tuple:
+        """What a kept final state holds for: the scene, the sensor and every traversed value of it (its pose,
+        film size and crop, field of view...), its sampler's sample count, every value of the render's
+        SceneParameters (held, :class:`_Held`) and the volumes as the renderer read them (their data, scale,
+        boxes); the renderer's options are compared by identity besides. Read after ``renderer.grids``."""
+        sampler = sensor.sampler()
+        return (id(scene), id(sensor), _held_values(mi.traverse(sensor)), sampler.class_name(),
+                sampler.sample_count(), _held_values(params), self.renderer._grid_key)
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """Mitsuba's render, the rendered sensor noted first (``sample`` sees rays only): order='pre' shades
@@ -317,7 +436,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # mi.render(scene, params): a derivative of this image is asked (Mitsuba's render op holds the
         # parameters): gradients enabled on what raycast does not differentiate (the camera, an emitter)
         # refused now, as render_forward / render_backward refuse them, not after the forward render
-        self._refuse_underived(scene, _render_op_params(sys._getframe(1)))
+        op = _render_op(sys._getframe(1))
+        self._refuse_underived(scene, getattr(op, "params", None))
         with self._lock:
             sensors = scene.sensors()
             if isinstance(sensor, int):  # an index out of range: Mitsuba's own error (super().render)
@@ -327,16 +447,29 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             # a gradient the scene cannot have (several volumes, fixed point...): refused before the forward
             # render, not at dr.backward after it
             try:
-                self.renderer.check_gradients(scene)
+                inputs = self.renderer.check_gradients(scene)
+                # a derivative of this image's own rays may follow: sample() counts its calls (several: passes
+                # of samples, other seeds than one wavefront's) and keeps its final state for render_backward
+                replay = bool(inputs) and self._replays_primal(op)
+                key = None
+                if replay and self.renderer.keeps_final(scene, inputs):
+                    key = self._final_key(scene, op.sensor, op.params)
             except BaseException:  # a Ctrl-C while it reads a large grid too
                 self.renderer.sensor = None
                 raise
             self._rendering.depth = 1
+            self._finals, self._keeping = ([] if replay else None), key is not None
             _outer_binding_starts()
             try:
-                return super().render(scene, sensor, seed, spp, develop, evaluate)
+                image = super().render(scene, sensor, seed, spp, develop, evaluate)
+                if replay and len(self._finals) != 1:  # samples_per_pass: Mitsuba's passes, their own seeds
+                    op._rcq_passes = len(self._finals)
+                elif key is not None:
+                    op._rcq_final = (key, self.renderer.options, self._finals[0])
+                return image
             finally:
                 self._rendering.depth = 0
+                self._finals = None
                 self.renderer.sensor = None
 
     @_one_thread_at_a_time
@@ -344,7 +477,11 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium);
         # the sensor itself is noted by render() (None where sample() is called otherwise)
         _refuse_other_variant(self)
-        L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True)
+        final = {} if self._finals is not None and self._keeping else None  # kept for render_backward
+        L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True,
+                                              final=final)
+        if self._finals is not None:
+            self._finals.append(final)
         return L, valid, aovs
 
     def aov_names(self):

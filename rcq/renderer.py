@@ -487,6 +487,14 @@ class _ArrayTF:
         return getattr(self._tf, name)
 
 
+@dataclasses.dataclass
+class _Final:
+    """A kept final state's compensated colour, as :meth:`VolumeRenderer.backward` reads a march's ``acc``."""
+
+    C: object
+    C_err: object
+
+
 def _camera_pose(sensor):
     """What places a sensor's rays' origins (:func:`~rcq.march.extent.sensor_ray_origins`): its world transform
     and near clip (0.4 ms); None where the sensor has neither."""
@@ -1012,13 +1020,36 @@ class VolumeRenderer:
                               "'gridvolume' sigma_t (one voxel is enough)")
         return opts
 
-    def check_gradients(self, scene) -> None:
+    def random_beyond_pixels(self, scene) -> bool:
+        """The image has Monte Carlo randomness besides its pixel samples and jitter: the environment's single
+        scattering (directions drawn per sample, :meth:`_with_environment`)."""
+        return any(sc is not None and sc.environment for sc in (self.scattering(scene, g) for g in self.grids(scene)))
+
+    def keeps_final(self, scene, inputs: dict | None = None) -> bool:
+        """Whether the forward render's final state of its rays (:meth:`sample`'s ``final``) is what
+        :meth:`backward`'s primal march of the same rays gives, bit for bit, where a gradient of ``inputs``
+        (default :meth:`gradient_inputs`) is asked: then ``backward`` takes it instead of marching again."""
+        inputs = self.gradient_inputs(scene) if inputs is None else inputs
+        if not inputs or not self.keep_final or self.random_beyond_pixels(scene):
+            return False
+        # the gradient plan marches the forward's arithmetic on the same values (the data attached, the Phong
+        # coefficients as the same float32 numbers): the same bits in every mode (tests/test_review71.py),
+        # but for the TF's colours and opacities attached, whose classification is evaluated from the
+        # traversed float32 arrays (the forward's from the options' points: 1 ulp apart on some samples),
+        # unless the gradient marches the forward's own classified grid (pre-classified)
+        return not (set(inputs) & set(TF_ARRAYS)) or self._classified_for_gradient(scene, inputs) is not None
+
+    #: :meth:`keeps_final`: False, never (the backward pass marches its primal)
+    keep_final = True
+
+    def check_gradients(self, scene) -> dict:
         """Before the forward render (the plugin's render()): where a parameter the image depends on has
         gradients enabled, the OptionError that the gradient (dr.backward, dr.forward) would raise, now,
-        instead of after the whole forward render."""
+        instead of after the whole forward render. Returns :meth:`gradient_inputs`."""
         inputs = self.gradient_inputs(scene)
         if inputs:
             self.gradient_options(scene, inputs)
+        return inputs
 
     def _classified_for_gradient(self, scene, inputs):
         """The forward render's classified grid (detached, cached: the image's own values) where a
@@ -1183,16 +1214,21 @@ class VolumeRenderer:
                         stacklevel=5)
                     return
 
-    def backward(self, scene, ray, sampler, dL, d_opacity=None, plan=None, drop_rest: bool = False) -> None:
+    def backward(self, scene, ray, sampler, dL, d_opacity=None, plan=None, drop_rest: bool = False,
+                 final: dict | None = None) -> None:
         r"""Reverse mode for camera rays: accumulate into the parameters' gradients the derivative of
         :math:`\sum \delta L \cdot L + \delta A\,A` (radiance L, opacity AOV A = 1 - T).
 
         A primal march gives each ray's final compensated state; the replay
         (:mod:`rcq.march.adjoint`) walks the same segments with the same
         ``sampler`` state (a clone serves the primal) and back-propagates.
+        ``final``: the primal's final state of these very rays, kept by the forward render (:meth:`sample`'s
+        ``final``, where :meth:`keeps_final` says it is the primal's bits): no primal march, and no one pass.
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
         primal = classified = None
         inputs = self.gradient_inputs(scene)  # once (it traverses the medium)
+        if final is not None and (plan is not None or not self.keeps_final(scene, inputs)):
+            final = None  # a state of other bits than this primal's: marched again
         if plan is None:
             classified = self._classified_for_gradient(scene, inputs)
             plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold, classified=classified)
@@ -1204,7 +1240,7 @@ class VolumeRenderer:
         # (the colours alone need no rows)
         # (the opacities: up to TFAdjoint.MASKED_ROWS points; beyond, writing and summing 16 bytes per ray
         # and point cost more than the primal march, zeroed or not: BENCHMARKS.md, "Rows without zeroing")
-        one_pass = (tf_inputs is not None and plan.opts.order == "post" and self.tf_one_pass
+        one_pass = (final is None and tf_inputs is not None and plan.opts.order == "post" and self.tf_one_pass
                     and not self.tf_explicit_absolute
                     and ("tf_points_alpha" not in tf_inputs
                          or (plan.opts.tf.points.shape[0] <= TFAdjoint.MASKED_ROWS
@@ -1213,6 +1249,9 @@ class VolumeRenderer:
             if one_pass:  # TF mode (a colour); the final state comes at the replay's end
                 colour, T, acc = True, None, None
                 # as trace() has it: hide_emitters leaves the environment seen directly out of the image
+                L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True))
+            elif final is not None:  # the forward render's own final state of these rays (see keeps_final)
+                colour, T, acc = final["C"] is not None, final["T"], _Final(final["C"], final["C_err"])
                 L_env = None if self.options.hide_emitters else self._environment_radiance(scene, ray, mi.Bool(True))
             else:
                 C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
@@ -1431,12 +1470,19 @@ class VolumeRenderer:
     #: fold alone takes 16 ms against the gather adjoint's 39 ms
     explicit_fold = False
 
-    def sample(self, scene, ray, active=True, sampler=None, plan=None, camera_medium=_SENSORS, alpha=False):
+    def sample(self, scene, ray, active=True, sampler=None, plan=None, camera_medium=_SENSORS, alpha=False,
+               final: dict | None = None):
         """``(L, aovs)`` of camera rays; ``alpha=True``: ``(L, aovs, valid)``, ``valid`` the mask Mitsuba's
-        render turns into an ``rgba`` film's A (see :meth:`alpha_mask`)."""
-        keep = {} if self.options.opacity_aov else None
+        render turns into an ``rgba`` film's A (see :meth:`alpha_mask`). ``final`` (a dict): receives each
+        ray's final compositing state (``C``, ``C_err``: the compensated colour, None without one; ``T``), as
+        :meth:`backward`'s ``final`` takes it, evaluated with the image (in the same kernel)."""
+        keep = {} if (self.options.opacity_aov or final is not None) else None
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
                                         keep=keep)
+        if final is not None:
+            acc = keep["acc"]
+            final.update(C=getattr(acc, "C", None), C_err=getattr(acc, "C_err", None), T=T)
+            dr.schedule([v for v in final.values() if v is not None])
         back_to_front = self.options.compositing == "back_to_front"
         if self.count_samples:
             self.last_steps = steps
