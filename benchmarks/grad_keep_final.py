@@ -6,16 +6,37 @@ under ``dr.suspend_grad``) and the gradient (``mi.render(scene, params)`` + ``dr
 mean squared error) with ``VolumeRenderer.keep_final`` on (the backward pass replays the image's rays from
 the final state its render kept) and off (the same rays, the image's seed, their primal marched again in
 ``render_backward``, as before review71 on ``seed_grad``'s rays), alternated ``--repeats`` times after a
-warm-up of each; medians and the ratios to the forward render. The TF cases keep nothing (their one pass
-needs no primal): both columns are the same code there. Target (issue 17): gradient / forward <= 3.
+warm-up of each; medians and the ratios to the forward render; also one view of
+``density_tomography.py``'s fit. The TF cases keep nothing (their one pass needs no primal): both columns
+are the same code there. Target (issue 17): gradient / forward <= 3.
 
     python benchmarks/grad_keep_final.py [--res 256] [--repeats 5] [--json results-grad-keep-final.json]
 """
 
 from __future__ import annotations
 
-from grad_cost_scan import cases
+from grad_cost_scan import cases as scan_cases
 from grad_cost_tfadj import switched_main
+
+
+def cases(res: int):
+    """grad_cost_scan's cases, and one view of density_tomography.py's fit at its final size (64^2, the true
+    64^3 grid of blobs, physical absorption: a step of the fit, whose cost is mostly overhead)."""
+    import mitsuba as mi
+
+    from rcq.analysis import fit
+
+    def tomography():
+        from density_tomography import scene_dict, tutorial_sensors
+
+        from rcq.scenes.generate import blobs
+
+        d = scene_dict(blobs((64,) * 3, count=16, seed=5), {"type": "raycast"}, 4.0)
+        d["sensor"] = tutorial_sensors(64)[2]
+        return mi.load_dict(d)
+
+    data = lambda scene: [fit.find_key(mi.traverse(scene), "sigma_t.data")]  # noqa: E731
+    return list(scan_cases(res)) + [("density tomography: one 64^2 view, 64^3", tomography, data)]
 
 
 def main(argv=None) -> int:

@@ -49,7 +49,8 @@ def _data():
 def _scene(integrator, light=False, albedo=0.0, env=True, spp=2, two_sensors=False):
     d = grid_scene(_data(), integrator={"type": "raycast", **integrator}, res=(W, H), env=ENV if env else None,
                    scale=2.0, albedo=albedo,
-                   to_world=mi.ScalarTransform4f().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2]).rotate([1, 1, 0], 20))
+                   to_world=mi.ScalarTransform4f().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2])
+                   .rotate([1, 1, 0], 20))
     d["sensor"]["sampler"]["sample_count"] = spp
     if two_sensors:
         d["cam2"] = {"type": "perspective", "fov": 45,
@@ -139,11 +140,11 @@ KEPT = [
 def test_mi_render_s_gradient_is_the_rendered_rays_without_a_second_march(one_thread, name, integrator, kinds, kw):
     """``img = mi.render(scene, params, seed=5)``, ``dr.backward(sum(w * img))``: before, the backward pass
     marched the primal again (3 marches with the forward render's) on ``seed_grad``'s rays, and its gradient
-    differed from the one of the image's own rays (``render_backward(..., seed=5)``) by 1e-2 to 1e0 of its
-    largest entry on this 10x8, 2 spp view; now 2 marches (the render's, the replay), the gradient equal to
-    it bit for bit (one thread: the scatter-adds in one order), so the kept state is the primal march's
-    bits. Tomorrow's can-fail: a kept state of other bits moves the colour still to come (R = C - C_i, 0 at
-    a ray's end only with the same bits) and the entries of the near-opaque tails."""
+    differed from the one of the image's own rays (``render_backward(..., seed=5)``) by 0.17 to 0.76 of its
+    largest entry on this 10x8, 2 spp view (measured on the code before); now 2 marches (the render's, the
+    replay), the gradient equal to it bit for bit (one thread: the scatter-adds in one order), so the kept
+    state is the primal march's bits. Tomorrow's can-fail: a kept state of other bits moves the colour still
+    to come (R = C - C_i, 0 at a ray's end only with the same bits) and the entries of the near-opaque tails."""
     ch = 4 if integrator.get("opacity_aov") else 3
     scene = _scene(integrator, **kw)
     n = _counted(scene)
@@ -200,7 +201,7 @@ def test_two_renders_then_one_backward_of_both(one_thread):
     then one ``dr.backward`` of a loss of both: each op replays its own rays from its own kept state (4
     marches: two renders, two replays; 6 before), and the gradient is the sum of the two images' own
     gradients (render_backward at seed 5 on sensor 0 and at seed 6 on sensor 1) to 1e-6 of its largest
-    entry (2e-1 before: seed_grad's rays)."""
+    entry (0.25 before: seed_grad's rays)."""
     scene = _scene(TF, two_sensors=True)
     n = _counted(scene)
     params = _params(scene, ["data"])
@@ -269,8 +270,8 @@ def test_a_change_between_the_render_and_the_backward_marches_again(one_thread, 
     ``dr.backward``: the kept state (of the old values, or of the old rays) is not used, the backward
     marches its primal (3 marches in all), and the gradient is today's code's at the new state with the
     image's seed (render_backward at seed 5 after the same change), bit for bit. Replaying the old state
-    instead gives another gradient (checked by hand with the key's comparison taken out: 1e-3 to 1e0 of the
-    largest entry apart)."""
+    instead gives another gradient (measured with the key's comparison taken out: 4e-3 (in place) to 0.40
+    (scale) of the largest entry apart)."""
     grads = []
     for direct in (False, True):
         scene = _scene(integrator)
@@ -308,7 +309,7 @@ def test_a_second_backward_of_a_kept_graph_gives_the_same_gradient(one_thread):
     (dropped then), the second marches the primal of the same rays (the image's seed; 2 marches more). Dr.Jit
     hands the second the image's adjoint 3 w (the kept graph's nodes hold the first's w and add the second
     loss adjoint's 2 w: measured), so its gradient is 3 times the first's, to 1e-6 (the adjoint's rounding);
-    on seed_grad's rays it would be another gradient (1e-1 apart, first test)."""
+    on seed_grad's rays it would be another gradient (0.2 apart, first test)."""
     scene = _scene(TF)
     n = _counted(scene)
     params = _params(scene, ["data"])
@@ -348,7 +349,7 @@ def test_post_classified_tf_points_take_the_image_s_rays_in_one_pass(one_thread)
     bits (its classification evaluated from the traversed float32 arrays: 1 ulp apart on some rays,
     asserted), so none is kept (``keeps_final`` false); the one pass runs as before (2 marches with the
     render) on the image's own rays: equal bit for bit to render_backward at seed 5 (before: at seed_grad's,
-    1e-1 apart)."""
+    0.17 apart)."""
     scene = _scene(TF)
     R = scene.integrator().renderer
     params = _params(scene, ["color", "alpha"])
@@ -436,3 +437,27 @@ def test_central_differences_of_mi_render_itself_agree():
         down[j] -= h
         fd = (loss(up) - loss(down)) / (2 * h)
         assert abs(fd - ad[j]) <= 1e-3 * abs(fd), (j, fd, ad[j])
+
+
+def test_the_environment_s_single_scattering_keeps_mitsubas_decorrelated_seed(one_thread):
+    r"""Physical mode, albedo 0.8, the environment's single scattering (directions drawn per sample: Monte
+    Carlo noise besides the pixel samples and jitter). For :math:`\mathcal{L} = \sum (I - t)^2` the gradient
+    of the rendered image, :math:`2\sum(\hat I_s - t)\,\partial\hat I_s`, has the expectation
+    :math:`2\sum (I - t)\,\partial I + 2\sum \mathrm{Cov}(\hat I, \partial\hat I)`; from an independent seed
+    :math:`s'` (Mitsuba's ``seed_grad``), :math:`2\sum(\hat I_s - t)\,\partial\hat I_{s'}` has the unbiased
+    :math:`2\sum (I - t)\,\partial I`. So ``mi.render`` keeps Mitsuba's seed_grad here: before and now its
+    gradient is render_backward at ``mi.sample_tea_32(5, 1)[0]`` (3 marches) and no state is kept. (The
+    covariance is small on this view: over 24 seeds the two estimators' mean difference in the sum of the
+    gradient's entries was 0.16 with a standard error of 0.40, measured once: the choice is the safe one,
+    not a measured necessity.)"""
+    scene = _scene({"env_samples": 1}, albedo=0.8, spp=1)
+    R = scene.integrator().renderer
+    _params(scene, ["data"])
+    assert R.random_beyond_pixels(scene) and not R.keeps_final(scene)
+    scene = _scene({"env_samples": 1}, albedo=0.8, spp=1)
+    n = _counted(scene)
+    got = _through_mi_render(scene, ["data"], _weights(), seed=SEED)
+    assert n[0] == 3
+    want = _direct(_scene({"env_samples": 1}, albedo=0.8, spp=1), ["data"], _weights(), _tea(SEED))
+    assert max(float(np.abs(x).max()) for x in want) > 1e-3
+    assert _equal(got, want), _rel(got, want)
