@@ -6,9 +6,9 @@ under ``dr.suspend_grad``) and the gradient (``mi.render(scene, params)`` + ``dr
 mean squared error) with ``VolumeRenderer.keep_final`` on (the backward pass replays the image's rays from
 the final state its render kept) and off (the same rays, the image's seed, their primal marched again in
 ``render_backward``, as before review71 on ``seed_grad``'s rays), alternated ``--repeats`` times after a
-warm-up of each; medians and the ratios to the forward render; also one view of
-``density_tomography.py``'s fit. The TF cases keep nothing (their one pass needs no primal): both columns
-are the same code there. Target (issue 17): gradient / forward <= 3.
+warm-up of each; medians and the ratios to the forward render; also ``grad_cost_tfadj.py``'s pre-classified
+TF cases and one view of ``density_tomography.py``'s fit. The post-classified TF cases keep nothing (their
+one pass needs no primal): both columns are the same code there. Target (issue 17): gradient / forward <= 3.
 
     python benchmarks/grad_keep_final.py [--res 256] [--repeats 5] [--json results-grad-keep-final.json]
 """
@@ -35,8 +35,11 @@ def cases(res: int):
         d["sensor"] = tutorial_sensors(64)[2]
         return mi.load_dict(d)
 
+    from grad_cost_tfadj import cases as tfadj_cases
+
     data = lambda scene: [fit.find_key(mi.traverse(scene), "sigma_t.data")]  # noqa: E731
-    return list(scan_cases(res)) + [("density tomography: one 64^2 view, 64^3", tomography, data)]
+    pre = [c for c in tfadj_cases(res) if c[0].startswith("mni pre")]
+    return list(scan_cases(res)) + pre + [("density tomography: one 64^2 view, 64^3", tomography, data)]
 
 
 def main(argv=None) -> int:

@@ -46,6 +46,10 @@ Gradients, as Mitsuba's AD integrators take them (README, "Gradients")::
     dr.backward(loss(img))                                  # render_backward: the adjoint replay
     dr.grad(params[k])                                      # grid: (Z, Y, X, 1); TF: K colours / opacities
 
+The gradient is that of the image rendered (its rays, seed and spp: replayed from the final state the
+render kept, no second primal march); ``integrator.primal_rays = False``, or a ``seed_grad`` /
+``spp_grad`` of one's own given to ``mi.render``, gives Mitsuba's gradient of an independent image.
+
 Differentiable: the grid's ``sigma_t.data`` (every float mode), a linear
 TF's ``integrator.tf_points_color`` / ``tf_points_alpha`` (``post``, ``pre``),
 the Phong coefficients ``integrator.ambient`` / ``diffuse`` / ``specular`` /
