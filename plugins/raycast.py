@@ -391,8 +391,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         """Whether the gradient of render op ``op`` replays its image's rays (see :attr:`primal_rays`): on,
         and ``mi.render`` given no ``seed_grad`` but the one it derives from the seed, and no other
         ``spp_grad``."""
-        if not self.primal_rays or op is None or not hasattr(op, "seed"):
-            return False
+        if not self.primal_rays or op is None or not (hasattr(op, "seed") and hasattr(op, "spp")):
+            return False  # (another Mitsuba's op, laid out otherwise: Mitsuba's own way)
         seed, seed_grad = (_as_int(v) for v in op.seed)
         spp, spp_grad = (_as_int(v) for v in op.spp)
         if seed is None or seed_grad is None or spp != spp_grad:
@@ -411,7 +411,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         kept = getattr(op, "_rcq_final", None)
         if kept is not None:
             del op._rcq_final
-        if (op is None or op.integrator is not self or op.sensor is not sensor or op.params is not params
+        if (op is None or getattr(op, "integrator", None) is not self or getattr(op, "sensor", None) is not sensor
+                or getattr(op, "params", None) is not params
                 or getattr(op, "_rcq_passes", 1) != 1
                 or not self._replays_primal(op) or self.renderer.random_beyond_pixels(scene)):
             return None, None
