@@ -519,6 +519,23 @@ class RaycastOptions:
         return self.with_(**plain)
 
     # -- derived ------------------------------------------------------------
+    def unused(self, name: str) -> str | None:
+        """Why option ``name`` changes nothing in this configuration (the options it needs are not set), or
+        None where it may (review74: a sweep of a Blinn-Phong coefficient without shading rendered identical
+        images without a word). The scene's own content (albedo, emitters) is not looked at here."""
+        if name in ("ambient", "diffuse", "specular", "shininess") and self.shading == "none":
+            return "shading='none' lights nothing (set shading='phong', with a transfer function)"
+        if name == "rounding" and self.accumulation_bits == 0:
+            return "accumulation_bits=0 accumulates in float32 and rounds nothing (set accumulation_bits 1 to 32)"
+        if name == "termination" and self.compositing == "back_to_front":
+            return "compositing='back_to_front' has no early termination (it starts from the background)"
+        if name == "preintegration_table" and self.order != "preintegrated":
+            return f"order={self.order!r} looks up no pre-integration table (set order='preintegrated')"
+        if name in ("shadow_samples_per_voxel", "env_samples") and self.tf is not None:
+            return "a transfer function's colours are emitted, not scattered: only physical mode (tf='none') " \
+                   "scatters light"
+        return None
+
     @property
     def physical(self) -> bool:
         return self.tf is None

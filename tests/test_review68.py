@@ -44,7 +44,10 @@ def test_sweep_integrator_raycast_on_a_volpath_scene(tmp_path, capsys):
     said = capsys.readouterr().out
     assert said.count("stored image re-rendered (integrator options changed)") == 2, said
     again = json.loads((out / "results.json").read_text(encoding="utf-8"))
-    assert "integrator" not in again and [r["key"]["integrator"] for r in again["records"]] == volpath_keys
+    # (review74: results.json names the integrator that rendered, here the scene's own, volpath, not replaced)
+    assert (again["integrator"], again["integrator_overridden"]) == ("volpath", False)
+    assert "scene_integrator" not in again
+    assert [r["key"]["integrator"] for r in again["records"]] == volpath_keys
 
 
 def test_workers_cluster_that_cannot_start_writes_nothing(tmp_path, capsys, monkeypatch):

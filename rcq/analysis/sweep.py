@@ -89,13 +89,25 @@ class SweepResult:
     scene: str = ""
 
     reference: dict | None = None  # the reference's settings (--reference), where every record's error is against it
-    integrator: str | None = None  # "raycast": --integrator raycast (in place of the scene's own); None: the scene's
+    # the integrator that rendered (its XML name: "raycast", "volpath"; a list where the combinations' differ),
+    # whether --integrator raycast put it in place of the scene's own, and that one's name where it did
+    # (review74: "raycast" was written only where --integrator raycast was given, also on a raycast scene that
+    # it replaced nothing of, and nothing where volpath rendered)
+    integrator: str | list | None = None
+    integrator_overridden: bool = False
+    scene_integrator: str | list | None = None
+    no_effect: dict = field(default_factory=dict)  # a swept parameter whose values all gave the same images
 
     def to_json(self) -> dict:
         out = {"scene": self.scene, "params": [[n, v] for n, v in self.params], "reference": self.reference,
                "records": self.records}
-        if self.integrator:
+        if self.integrator is not None:
             out["integrator"] = self.integrator
+            out["integrator_overridden"] = self.integrator_overridden
+            if self.integrator_overridden:
+                out["scene_integrator"] = self.scene_integrator
+        if self.no_effect:
+            out["no_effect"] = self.no_effect
         return out
 
 
@@ -136,6 +148,24 @@ def _not_raycast(opts, scene) -> OptionError:
     return OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator is not raycast "
                        f"({scene.integrator().class_name()}): add --integrator raycast to sweep it with raycast in "
                        "place of its own (or sweep that integrator's own parameters through <default>s)")
+
+
+def _replaced_defaults(scene_path: str, scene, params, reference) -> None:
+    """Refuse a swept (or reference) scene default that only the scene's own integrator reads, where
+    ``--integrator raycast`` renders in its place: every value would give the same image (review74:
+    ``--param max_depth=2,-1`` on scatter.xml gave two identical raycast images without a word)."""
+    from rcq.io.scene import integrator_only_defaults
+
+    only = integrator_only_defaults(scene_path)
+    swept = [n for n, _ in params if n in only] + [n for n in (reference or {}) if n in only]
+    if swept:
+        own = _integrator_name(scene.integrator())
+        raise OptionError(
+            f"sweep: {', '.join(map(repr, swept))} {'is a default' if len(swept) == 1 else 'are defaults'} that "
+            f"{os.path.basename(scene_path)!r} reads only in its <integrator> ({own}'s settings), which "
+            f"--integrator raycast replaces: every value would render the same raycast image. Leave "
+            f"{'it' if len(swept) == 1 else 'them'} out (raycast's own options: --param samples_per_voxel=..., "
+            f"...), or sweep without --integrator raycast to sweep {own} with {'it' if len(swept) == 1 else 'them'}")
 
 
 #: what ``integrator`` may be (``rcq sweep --integrator``): None, the scene's own; "raycast", raycast in place of
@@ -275,13 +305,16 @@ def _check_names(scene_path: str, names) -> None:
 
 
 def validate(scene_path: str, params, defines: dict, spp, reference=None, progress=None, keep: bool = False,
-             integrator: str | None = None) -> dict:
+             integrator: str | None = None, info: dict | None = None) -> dict:
     """Load and check every combination (and the reference) without rendering: a bad name or value,
     a zero sample count or film size fails here, before any file is written. Returns the pixels the medium
     covers (:func:`rcq.analysis.compare.medium_pixels`) by the scene's defines (sorted items). ``keep``
     (a sweep rendered in this process): the scenes the renders need first (the reference's, then the
     combinations' in order, :data:`~rcq.analysis.distribute.SCENES_KEPT` of them) stay loaded for them
-    (review26: every scene was loaded twice, to check and to render). ``integrator``: :data:`INTEGRATORS`."""
+    (review26: every scene was loaded twice, to check and to render). ``integrator``: :data:`INTEGRATORS`.
+    ``info`` (a dict) gets ``rendered_with`` (the names of the integrators the combinations render with),
+    ``overridden`` (whether ``integrator`` replaced the scene's own) and ``scene_integrator`` (the names of
+    the scene's own where it did)."""
     if integrator not in INTEGRATORS:
         raise OptionError(f"sweep: integrator must be 'raycast' (raycast in place of the scene's own) or None "
                           f"(the scene's own), not {integrator!r}")
@@ -331,6 +364,11 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
         if keep and d not in first and len(first) < distribute.SCENES_KEPT:
             first.append(d)
     masks = {}  # the pixels the medium covers, by the scene's defines
+    swept_options = [n for n, values in params if n in OPTION_NAMES and len(values) > 1]
+    unused = {}  # a swept option's reason to change nothing (None: it may), by combination
+    info = {} if info is None else info  # what rendered (review74: results.json said "raycast" where it was not)
+    rendered_with = info.setdefault("rendered_with", set())
+    info.setdefault("overridden", False)
     sizes = []  # the film size of each config (the reference's last)
     loads = len({tuple(sorted(_split(c, defines)[0].items())) for c in configs})
     t0, said = time.perf_counter(), progress is None
@@ -352,6 +390,11 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
             renderer = getattr(integ or scene.integrator(), "renderer", None)
             if opts and renderer is None:
                 raise _not_raycast(opts, scene)
+            rendered_with.add(_integrator_name(integ or scene.integrator()))
+            if integ is not None:
+                info["overridden"] = True
+                info.setdefault("scene_integrator", set()).add(_integrator_name(scene.integrator()))
+                _replaced_defaults(scene_path, scene, params, reference)
             size = tuple(int(v) for v in scene.sensors()[0].film().crop_size()) if scene.sensors() else None
             if scene.sensors():
                 from rcq.analysis.compare import medium_pixels
@@ -367,7 +410,16 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
             if renderer is None:
                 raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator "
                                   "is not raycast")
-            renderer.options.with_(**opts)
+            combined = renderer.options.with_(**opts)
+            if config is not configs[-1] or not reference:  # the sweep's combinations (not the reference)
+                for n in swept_options:
+                    unused.setdefault(n, []).append(combined.unused(n))
+    idle = {n: whys[0] for n, whys in unused.items() if all(whys)}
+    if idle:  # every combination leaves it unused: its values would be one image
+        n, why = next(iter(idle.items()))
+        raise OptionError(f"sweep: --param {n!r} changes nothing here: {why}, in every combination (its "
+                          f"{len(dict(params)[n])} values would render the same image); sweep what it needs "
+                          f"with it (--param ...) or sweep another option")
     if reference and len(set(sizes[:-1] + sizes[-1:])) > 1:
         other = sorted({z for z in sizes[:-1] if z != sizes[-1]})
         raise OptionError(f"sweep: the reference renders at {sizes[-1][0]}x{sizes[-1][1]} pixels, the sweep at "
@@ -701,8 +753,9 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         _lock.take(out_dir)  # (review47: a second sweep into the folder was refused after its 8 s check, or minutes)
     started = None
     try:  # in this process, the scenes checked are the ones rendered
+        info = {}
         masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial,
-                         integrator=integrator)
+                         integrator=integrator, info=info)
         data = _data_digests(scene_path, params, defines, reference, progress)  # checked later (review31)
         stems = {config_name(dict(zip([n for n, _ in params], v, strict=True)))
                  for v in itertools.product(*(v for _, v in params))} | {"reference"}
@@ -729,7 +782,10 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     result = SweepResult(params)
     result.scene = os.path.realpath(scene_path)
     result.reference = dict(reference) if reference else None
-    result.integrator = integrator
+    one = lambda names: names[0] if len(names) == 1 else names  # noqa: E731
+    result.integrator = one(sorted(info["rendered_with"]))
+    result.integrator_overridden = info["overridden"]
+    result.scene_integrator = one(sorted(info.get("scene_integrator", ())))
 
     def spec(config: dict, old_key=None) -> dict:
         scene_defs, opts = _split(config, defines)
@@ -837,8 +893,13 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         with bars.bar(len(combos), "differences", unit="image") as bar:
             combo_masks = {v: masks.get(_defs_key(_split(dict(zip(names, v, strict=True)), defines)[0]))
                            for v in combos}
-            thumbs, diffs = _add_differences(result, combos, out_dir, ref_img, step=bar.update, masks=combo_masks)
+            digests = {}
+            thumbs, diffs = _add_differences(result, combos, out_dir, ref_img, step=bar.update, masks=combo_masks,
+                                             digests=digests)
         del ref_img
+        result.no_effect = no_effect(result.params, digests)
+        for name, what in result.no_effect.items():
+            progress(f"note: --param {name}: {what}")
         _write_tables(result, out_dir)
         from rcq.analysis.plots import contact_sheet
 
@@ -916,13 +977,16 @@ def _vs_reference(img, ref_img, mask=None) -> dict:
 
 
 def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, step=None,
-                     masks=None) -> tuple[dict, dict]:
+                     masks=None, digests=None) -> tuple[dict, dict]:
     """Each record's difference to the previous value of the first parameter (and, for a kept image, its
     error against ``ref_img``), its difference image written; returns the contact sheet's thumbnails and
     difference maps. The images are read back from the folder one row of the sheet at a time, the previous
     column's alone kept: two full-size images are held at once, however many the sweep has (review20:
     before, every image was held until the end). ``masks``: the pixels the medium covers, by combination
-    (:func:`validate`): the mean difference and the error against the reference also over them."""
+    (:func:`validate`): the mean difference and the error against the reference also over them. ``digests``
+    (a dict): each combination's image's SHA-256, by its values (:func:`no_effect`)."""
+    import hashlib
+
     from rcq.analysis.plots import sheet_cells, thumbnail
 
     shown_first, shown_rows = sheet_cells(result.params)  # the sheet's cells: their thumbnails alone kept
@@ -939,6 +1003,8 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
             if mask is not None:
                 record["medium_share"] = float(mask.mean())
             img = _read_exr(os.path.join(out_dir, record["name"] + ".exr"))
+            if digests is not None:
+                digests[values] = (img.shape, hashlib.sha256(np.ascontiguousarray(img).tobytes()).hexdigest())
             shown = fv in shown_first and tuple(rest) in shown_rows
             if shown:
                 thumbs[values] = thumbnail(img)
@@ -959,6 +1025,32 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
             if step is not None:
                 step()
     return thumbs, diffs
+
+
+#: swept options that change a render's time and never its image (their sameness is said as meant)
+TIME_ONLY = {"empty_space_skipping": "it skips empty space exactly: the image is meant to be the same, the time "
+                                     "differs"}
+
+
+def no_effect(params, digests: dict) -> dict:
+    """The swept parameters (of two values or more) whose values all gave the same image, bit for bit, in every
+    combination of the others: name -> what to make of it (review74: ``rcq sweep scatter --integrator raycast
+    --param env_samples=1,4`` or a Blinn-Phong coefficient without shading gave identical images without a
+    word). ``digests``: each combination's image digest by its values (:func:`_add_differences`)."""
+    out = {}
+    for p, (name, values) in enumerate(params):
+        if len(values) < 2:
+            continue
+        groups: dict = {}
+        for combo, d in digests.items():
+            groups.setdefault(combo[:p] + combo[p + 1:], set()).add(d)
+        if groups and all(len(g) == 1 for g in groups.values()):
+            every = " in every combination of the others" if len(params) > 1 else ""
+            why = TIME_ONLY.get(name) or ("it has no effect on this scene's renders (an option the integrator "
+                                          "does not use in this mode, or a default the scene does not read "
+                                          "where it matters): sweep another")
+            out[name] = f"its {len(values)} values gave the same image, bit for bit{every}: {why}"
+    return out
 
 
 def _difference(record: dict, img, prev_img, out_dir: str, map_it: bool = True, mask=None):

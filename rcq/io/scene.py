@@ -604,6 +604,34 @@ def integrator_name(integrator) -> str:
     text = str(integrator).split("[", 1)[0].strip()
     known = {"VolumetricSimplePathIntegrator": "volpath", "VolumetricPathIntegrator": "volpath",
              "VolumetricMISPathIntegrator": "volpathmis", "PathIntegrator": "path", "DirectIntegrator": "direct",
-             "AOVIntegrator": "aov", "PRBIntegrator": "prb", "DepthIntegrator": "depth"}
+             "AOVIntegrator": "aov", "PRBIntegrator": "prb", "DepthIntegrator": "depth",
+             "RaycastIntegrator": "raycast", "ExactAbsorptionIntegrator": "rcq_exact"}
     name = known.get(text) or known.get(integrator.class_name())
     return name or text or integrator.class_name()
+
+
+def integrator_only_defaults(path: str) -> list[str]:
+    """The scene's ``<default>`` names whose ``$name`` is read only inside its ``<integrator>`` (as a property
+    of it, not its ``type``): what an integrator put in the scene's place (``--integrator raycast``) does not
+    read, so that swept they change nothing (review74: ``--param max_depth=2,-1`` on scatter.xml rendered two
+    identical raycast images without a word). A name used in an included XML counts as used elsewhere."""
+    import re
+
+    root = _root(path)
+    declared = [d.get("name") for d in root.iter("default")]
+    inside, outside = set(), set()
+    integrators = [el for el in root if el.tag == "integrator"]
+    within = {id(el) for i in integrators for el in i.iter()}
+    for el in root.iter():
+        names = set()
+        for attr, text in el.attrib.items():
+            if el.tag == "integrator" and attr == "type":
+                outside |= set(re.findall(r"\$(\w+)", text))  # it chooses the integrator: used either way
+            else:
+                names |= set(re.findall(r"\$(\w+)", text))
+        (inside if id(el) in within else outside).update(names)
+    for f in scene_files(path, {}):
+        if f.lower().endswith(".xml") and os.path.isfile(f):
+            with open(f, encoding="utf-8", errors="replace") as fh:
+                outside |= set(re.findall(r"\$(\w+)", fh.read()))
+    return [n for n in declared if n in inside and n not in outside]

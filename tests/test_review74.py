@@ -1,0 +1,160 @@
+"""Review 74: sweeps of options that change nothing, what a sweep records as its integrator, one-voxel-thick
+scans turned, memory estimates, equal-channel grids in spectral variants, resumed sweeps."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.conftest import scene_path
+
+
+def _sweep(args, capsys):
+    from rcq import cli
+
+    rc = cli.main(args)
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def test_sweep_of_a_volpath_only_default_under_integrator_raycast_is_refused(tmp_path, capsys):
+    """``rcq sweep scatter --integrator raycast --param max_depth=2,-1 -D res=8 -o DIR``.
+
+    Before: exit 0, two raycast images equal bit for bit (max_depth is read only by scatter.xml's
+    ``<integrator>``, volpath's, which --integrator raycast replaces), ``mean_abs_diff`` 0.0, not a word.
+    Now: exit 2 before anything is written, naming max_depth, the replaced integrator (volpath) and the two
+    ways out; the same sweep without --integrator raycast (volpath reads max_depth) is not refused."""
+    out = tmp_path / "sw"
+    base = ["sweep", "scatter", "--param", "max_depth=2,-1", "-D", "res=8", "-D", "spp=1", "-o", str(out)]
+    rc, _, err = _sweep(base + ["--integrator", "raycast"], capsys)
+    assert rc == 2, err
+    assert "'max_depth'" in err and "<integrator> (volpath's settings)" in err, err
+    assert "without --integrator raycast" in err, err
+    assert not out.exists()
+    from rcq.analysis import sweep
+
+    info = {}  # volpath's own sweep of it: checked (no render), not refused
+    sweep.validate(scene_path("scatter.xml"), [("max_depth", ["2", "-1"])], {"res": "8", "spp": "1"}, None, info=info)
+    assert info["rendered_with"] == {"volpath"} and info["overridden"] is False
+
+
+def test_integrator_only_defaults_reads_the_xml():
+    """The defaults a replacing integrator does not read: scatter.xml's max_depth (used only as a property of
+    ``<integrator>``); not its ``integrator`` (the integrator's type: it chooses which renders), nor g, albedo,
+    res (read by the medium and the film); absorb.xml has none."""
+    from rcq.io.scene import integrator_only_defaults
+
+    assert integrator_only_defaults(scene_path("scatter.xml")) == ["max_depth"]
+    assert integrator_only_defaults(scene_path("absorb.xml")) == []
+
+
+def test_sweep_of_an_option_unused_in_every_combination_is_refused(tmp_path, capsys):
+    """``rcq sweep demo --param ambient=0.1,0.5 -o DIR`` (demo's shading is none), and ``--param
+    rounding=nearest,truncate`` (float32 accumulation), and on scatter with --integrator raycast ``--param
+    termination=0,0.5 --param compositing=back_to_front`` (no early termination back to front).
+
+    Before: exit 0, every image equal bit for bit to its neighbour (mean_abs_diff 0.0), without a word.
+    Now: exit 2 before anything is written, naming the option and the setting that leaves it unused.
+    Where one combination uses it (``--param shading=none,phong`` beside it) the sweep runs."""
+    out = tmp_path / "sw"
+    small = ["-D", "res=8", "-D", "spp=1", "-o", str(out)]
+    rc, _, err = _sweep(["sweep", "demo", "--param", "ambient=0.1,0.5", *small], capsys)
+    assert rc == 2 and "'ambient' changes nothing here: shading='none'" in err, err
+    rc, _, err = _sweep(["sweep", "demo", "--param", "rounding=nearest,truncate", *small], capsys)
+    assert rc == 2 and "'rounding' changes nothing here: accumulation_bits=0" in err, err
+    rc, _, err = _sweep(["sweep", "scatter", "--integrator", "raycast", "--param", "termination=0,0.5",
+                         "--param", "compositing=back_to_front", *small], capsys)
+    assert rc == 2 and "'termination' changes nothing here: compositing='back_to_front'" in err, err
+    assert not out.exists()
+    rc, said, err = _sweep(["sweep", "demo", "--param", "ambient=0.1,0.9", "--param", "shading=none,phong", "-q",
+                            *small], capsys)
+    assert rc == 0, err
+    table = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    assert "no_effect" not in table  # with phong, ambient changes the image
+
+
+@pytest.mark.parametrize("name,extra,a,b", [
+    ("ambient", {}, 0.1, 0.9), ("rounding", {}, "nearest", "truncate"),
+    ("termination", {"compositing": "back_to_front"}, 0.0, 0.5), ("preintegration_table", {}, 16, 4096),
+    ("shadow_samples_per_voxel", {}, 0.5, 8.0), ("env_samples", {}, 0, 16)])
+def test_each_unused_rule_holds_bit_for_bit(name, extra, a, b):
+    """What :meth:`RaycastOptions.unused` says changes nothing does not: demo at 12x12 rendered with the two
+    values (extreme ones of the option's range) gives equal images bit for bit (measured: max difference 0.0
+    for each of the six rules); a control, ambient 0.1 against 0.9 with shading='phong', differs."""
+    from rcq.io.scene import load_scene_with, render
+
+    scene = load_scene_with(scene_path("demo.xml"), {"res": "12", "spp": "1"})
+    r = scene.integrator().renderer
+    base = r.options
+    imgs = []
+    for v in (a, b):
+        r.options = base.with_(**extra, **{name: v})
+        assert r.options.unused(name)
+        imgs.append(render(scene, spp=1))
+    assert np.array_equal(imgs[0], imgs[1])
+    lit = []
+    for v in (0.1, 0.9):
+        r.options = base.with_(shading="phong", ambient=v)
+        assert r.options.unused("ambient") is None
+        lit.append(render(scene, spp=1))
+    assert not np.array_equal(lit[0], lit[1])
+
+
+def test_sweep_says_a_parameter_whose_images_are_all_equal(tmp_path, capsys):
+    """``rcq sweep scatter --integrator raycast --param env_samples=1,4 -D res=8 -o DIR``: scatter.xml has a
+    directional light and no environment, so env_samples (directions to the environment) changes nothing;
+    rcq cannot tell from the options alone.
+
+    Before: exit 0, the two images equal bit for bit, mean_abs_diff 0.0, not a word. Now the sweep says
+    "note: --param env_samples: its 2 values gave the same image, bit for bit" and results.json holds it
+    under ``no_effect``; a sweep of samples_per_voxel=1,4 (images differ) has no note."""
+    out = tmp_path / "sw"
+    small = ["-D", "res=8", "-D", "spp=1", "-o", str(out), "--integrator", "raycast"]
+    rc, said, err = _sweep(["sweep", "scatter", "--param", "env_samples=1,4", *small], capsys)
+    assert rc == 0, err
+    assert "note: --param env_samples: its 2 values gave the same image, bit for bit" in said, said
+    table = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    assert list(table["no_effect"]) == ["env_samples"]
+    assert table["records"][1]["mean_abs_diff"] == 0.0
+    rc, said, err = _sweep(["sweep", "scatter", "--param", "samples_per_voxel=1,4", "--fresh", *small], capsys)
+    assert rc == 0, err
+    assert "note:" not in said and "no_effect" not in json.loads((out / "results.json").read_text("utf-8"))
+
+
+def test_no_effect_groups_by_the_other_parameters():
+    """:func:`rcq.analysis.sweep.no_effect` on made-up digests: a with values 1, 2 and b with x, y. Where a's
+    images are equal within each b (a: no effect) but differ between b's values, a alone is named; where a
+    differs in one of b's rows only, neither; a one-value parameter is never named (nothing to compare);
+    ``empty_space_skipping`` is said to be meant so."""
+    from rcq.analysis.sweep import no_effect
+
+    params = [("a", ["1", "2"]), ("b", ["x", "y"])]
+    same_a = {("1", "x"): "P", ("2", "x"): "P", ("1", "y"): "Q", ("2", "y"): "Q"}
+    assert list(no_effect(params, same_a)) == ["a"]
+    one_row = {("1", "x"): "P", ("2", "x"): "P", ("1", "y"): "Q", ("2", "y"): "R"}
+    assert no_effect(params, one_row) == {}
+    assert no_effect([("a", ["1"]), ("b", ["x", "y"])], {("1", "x"): "P", ("1", "y"): "Q"}) == {}
+    esk = no_effect([("empty_space_skipping", ["true", "false"])], {("true",): "P", ("false",): "P"})
+    assert "meant to be the same" in esk["empty_space_skipping"]
+
+
+def test_results_json_names_the_integrator_that_rendered(tmp_path, capsys):
+    """``rcq sweep absorb --param samples_per_voxel=1,2 -o DIR`` (its integrator raycast), then the same with
+    ``--integrator raycast``, then scatter (volpath) with and without it.
+
+    Before: results.json had no "integrator" for absorb without the flag, and for scatter without it (volpath
+    rendered); with the flag it said "raycast" both on absorb, whose raycast it replaced nothing of, and on
+    scatter, whose volpath it replaced. Now "integrator" is what rendered, "integrator_overridden" whether
+    --integrator put it in the scene's integrator's place, and "scene_integrator" that one where it did."""
+    out = tmp_path / "sw"
+    for scene, param, flag, want in [
+            ("absorb", "samples_per_voxel=1,2", [], ("raycast", False, None)),
+            ("absorb", "samples_per_voxel=1,2", ["--integrator", "raycast"], ("raycast", False, None)),
+            ("scatter", "g=0.1,0.5", [], ("volpath", False, None)),
+            ("scatter", "g=0.1,0.5", ["--integrator", "raycast"], ("raycast", True, "volpath"))]:
+        rc, _, err = _sweep(["sweep", scene, "--param", param, "-D", "res=8", "-D", "spp=1", "-o", str(out),
+                             "--fresh", "-q", *flag], capsys)
+        assert rc == 0, err
+        table = json.loads((out / "results.json").read_text(encoding="utf-8"))
+        got = (table.get("integrator"), table.get("integrator_overridden"), table.get("scene_integrator"))
+        assert got == want, (scene, flag, got)
