@@ -318,9 +318,8 @@ def test_opacity_correction_off_on_a_doubled_scan_says_what_to_add(tmp_path, cap
     nib.Nifti1Image(d, _affine((1, 1, 12))).to_filename(tmp_path / "line.nii")
     args = ["render", str(tmp_path / "line.nii"), "-o", str(tmp_path / "o.png"), "--res", "16", "-q",
             "--raycast", "opacity_correction=false"]
-    assert cli.main(args) != 0
-    err = capsys.readouterr().err
-    assert "opacity_unit_distance=1.5 mm" in err and "add --raycast opacity_unit_distance=0" in err, err
+    # (review74: it renders, its samples the scan's own h apart: tests/test_review74.py)
+    assert cli.main(args) == 0, capsys.readouterr().err
     assert cli.main(args + ["--raycast", "opacity_unit_distance=0"]) == 0, capsys.readouterr().err
 
 

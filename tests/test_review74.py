@@ -158,3 +158,70 @@ def test_results_json_names_the_integrator_that_rendered(tmp_path, capsys):
         table = json.loads((out / "results.json").read_text(encoding="utf-8"))
         got = (table.get("integrator"), table.get("integrator_overridden"), table.get("scene_integrator"))
         assert got == want, (scene, flag, got)
+
+
+def test_opacity_correction_off_on_a_doubled_scan_samples_at_the_scans_own_step(tmp_path, capsys):
+    r"""A rotated 1 x 1 x 12 NIfTI (1.5 x 2 x 2.5 mm voxels, values 10 to 100; review69 writes its two
+    one-voxel axes as two voxels, the written grid's h 0.75 mm, half the scan's 1.5), ``rcq render line.nii
+    --raycast opacity_correction=false --raycast opacity_unit_distance=0 --res 32``.
+
+    Before: the samples were the written grid's h/f = 0.75 mm apart, twice as many as on the scan's own
+    grid, each with a whole voxel's TF opacity: mean alpha 0.01661 and mean RGB 0.00417, where the same box
+    as 2 x 2 x 12 equal voxels sampled 1.5 mm apart (samples_per_voxel 0.5 of its 0.75 mm) gives 0.01290
+    and 0.00329: 29 % more opaque, 27 % brighter. ``--raycast opacity_correction=false`` alone was refused
+    over an opacity_unit_distance the user never set. Now both render with the samples 1.5 mm apart:
+    0.01299 and 0.00332 (0.7 % from the twin; pixels differ by up to 0.0056 where a ray's sample count
+    differs by one, the two placements' float32 rounding apart). samples_per_voxel=0.5 (0.25 of the
+    written grid's h, below raycast's 0.5) is refused naming 1."""
+    import warnings
+
+    import nibabel as nib
+    import OpenEXR
+
+    from rcq import cli
+    from tests.test_review69 import _affine
+
+    d = np.linspace(10, 100, 12).reshape(1, 1, 12).astype(np.float32)
+    twin = np.ascontiguousarray(np.broadcast_to(d, (2, 2, 12)))
+    nib.Nifti1Image(d, _affine((1, 1, 12))).to_filename(tmp_path / "line.nii")
+    nib.Nifti1Image(twin, _affine((2, 2, 12), (1, 1, 12))).to_filename(tmp_path / "twin.nii")
+
+    def render(name, *extra):
+        out = tmp_path / f"{name}{len(extra)}.exr"
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rc = cli.main(["render", str(tmp_path / f"{name}.nii"), "-o", str(out), "--res", "32", "-q",
+                           "--preset", "mr-generic", "--raycast", "opacity_correction=false", *extra])
+        assert rc == 0, capsys.readouterr().err
+        return np.array(next(iter(OpenEXR.File(str(out)).channels().values())).pixels)
+
+    ref = render("twin", "--raycast", "samples_per_voxel=0.5")  # 1.5 mm apart on the 0.75 mm grid
+    half = render("twin", "--raycast", "samples_per_voxel=1")  # 0.75 mm apart: what "before" rendered
+    assert half[..., 3].mean() > 1.2 * ref[..., 3].mean()  # the 29 % the fix removes is there to see
+    for extra in (("--raycast", "opacity_unit_distance=0"), ()):
+        img = render("line", *extra)
+        assert abs(img[..., 3].mean() / ref[..., 3].mean() - 1) < 0.02, (extra, img[..., 3].mean())
+        assert abs(img[..., :3].mean() / ref[..., :3].mean() - 1) < 0.02
+    rc = cli.main(["render", str(tmp_path / "line.nii"), "-o", str(tmp_path / "x.exr"), "--res", "16", "-q",
+                   "--raycast", "opacity_correction=false", "--raycast", "samples_per_voxel=0.5"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "samples_per_voxel=0.5" in err and "give samples_per_voxel=1 or more" in err, err
+
+
+def test_written_step_ratio():
+    """h of the written grid over the scan's own (rcq.scan.scene.written_step_ratio): a rotated 1 x 1 x 12 of
+    1.5 x 2 x 2.5 mm voxels doubles x and y: h 0.75 against 1.5, 0.5; of 1.5 x 2 x 1 mm voxels, the
+    smallest edge (z, 1 mm) not doubled: h min(0.75, 1, 1) = 0.75 against 1, 0.75; the same axis-aligned
+    (not doubled): 1; a rotated 1 x 1 x 1 of 1.5 x 2 x 2.5 mm: all halved, 0.5."""
+    from rcq.io.readers import Scan
+    from tests.test_review69 import _ROT
+
+    def scan(shape_xyz, spacing, rot):
+        return Scan(np.zeros(shape_xyz[::-1], np.float32), np.array(spacing, float), np.zeros(3), rot)
+
+    from rcq.scan.scene import written_step_ratio
+
+    assert written_step_ratio(scan((1, 1, 12), (1.5, 2, 2.5), _ROT)) == pytest.approx(0.5)
+    assert written_step_ratio(scan((1, 1, 12), (1.5, 2, 1.0), _ROT)) == pytest.approx(0.75)
+    assert written_step_ratio(scan((1, 1, 12), (1.5, 2, 2.5), np.eye(3))) == 1.0
+    assert written_step_ratio(scan((1, 1, 1), (1.5, 2, 2.5), _ROT)) == pytest.approx(0.5)

@@ -163,12 +163,48 @@ def _set_raycast(scene, raycast: dict) -> None:
         # axes are written as two voxels) was refused as if the user had set it
         raise OptionError(
             f"--raycast opacity_correction=false: the scene rcq writes for this scan gives its transfer "
-            f"function's opacities per opacity_unit_distance={u:g} mm (its preset's, or the scan's voxel "
-            "length where its one-voxel axes are written as two voxels), and opacity_correction=false gives "
+            f"function's opacities per opacity_unit_distance={u:g} mm (its preset's), and "
+            "opacity_correction=false gives "
             "every sample its TF opacity whatever its length; add --raycast opacity_unit_distance=0 (each "
-            "sample's opacity as the TF gives it, samples h/samples_per_voxel apart, h the written grid's "
-            "smallest voxel)")
+            "sample's opacity as the TF gives it, samples h/samples_per_voxel apart, h the scan's smallest "
+            "voxel)")
     renderer.set_options(**raycast)
+
+
+def scan_raycast(prep: Prepared, raycast: dict | None) -> dict | None:
+    """``--raycast`` options for the scene of ``prep``'s scan: with ``opacity_correction=false`` on a scan whose
+    one-voxel axes the scene writes as two voxels (:func:`rcq.scan.scene.written_step_ratio` below 1), the
+    scene's pinned ``opacity_unit_distance`` dropped and ``samples_per_voxel`` scaled by that ratio, so that
+    the samples lie h/samples_per_voxel apart with h the scan's own voxel length, as on the scan's own grid
+    (review74: with ``opacity_unit_distance=0``, review69's advice, the written grid's half h gave twice the
+    samples, each of a whole voxel's opacity: mean alpha 0.0166 where the scan's step gives 0.0129, +29 %)."""
+    from rcq.scan.scene import written_step_ratio
+
+    if not raycast or str(raycast.get("opacity_correction", "true")).lower() not in ("false", "0"):
+        return raycast
+    ratio = written_step_ratio(prep.scan)
+    u = raycast.get("opacity_unit_distance", 0)
+    try:
+        u = float(u)
+    except (TypeError, ValueError):
+        return raycast  # (the option's own check names it)
+    preset = "opacity_unit_distance" not in raycast and prep.settings.shading.get("opacity_unit_distance")
+    if ratio >= 1.0 or u != 0.0 or preset:
+        # a scan placed as it is, or a unit given here or by the preset (refused with opacity_correction=false,
+        # by the option's check and _set_raycast, as on any scan)
+        return raycast
+    f = raycast.get("samples_per_voxel", prep.settings.samples_per_voxel)
+    from rcq.options import BY_NAME, coerce
+
+    f = coerce(BY_NAME["samples_per_voxel"], f)
+    lo = BY_NAME["samples_per_voxel"].lo
+    if f * ratio < lo:
+        raise OptionError(
+            f"--raycast opacity_correction=false with samples_per_voxel={f:g}: this scan's one-voxel axes are "
+            f"written as two voxels (the written grid's h is {ratio:g} of the scan's), and without opacity "
+            f"correction its samples must be the scan's h/samples_per_voxel apart, samples_per_voxel {f * ratio:g} "
+            f"of the written grid, below raycast's {lo:g}: give samples_per_voxel={lo / ratio:g} or more")
+    return dict(raycast, opacity_unit_distance=0, samples_per_voxel=f * ratio)
 
 
 def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
@@ -180,6 +216,7 @@ def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
     from rcq.scan.scene import load_scene
 
     check_render_memory(prep.scan)
+    raycast = scan_raycast(prep, raycast)
     remove_stale(tempfile.gettempdir())  # the scene and volume a killed render of an earlier rcq left there
     # the image is the same wherever the scan lies; the scene written by rcq scene, loaded without writing it
     scene = load_scene(centred(prep.scan), prep.tf, prep.settings)
@@ -272,6 +309,7 @@ def render_orbit(prep: Prepared, out: str, n: int, *, fps: int = 24, progress=No
     # little in front, so that every side is lit alike.
     s = dataclasses.replace(prep.settings, light_direction=prep.settings.light_direction or (0.0, -0.3, -1.0))
     prep = dataclasses.replace(prep, settings=s, scan=centred(prep.scan))  # as render_scan
+    raycast = scan_raycast(prep, raycast)
     angles = orbit_angles(n, s.azimuth)
     corners = prep.scan.corners()
     dist = max(distance(corners, az, s.elevation, s.fov) for az in angles)  # no zooming during the turn

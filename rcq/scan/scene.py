@@ -182,6 +182,16 @@ def scan_voxel_length(scan: Scan) -> float:
     return float((np.linalg.norm(cols, axis=0) / np.asarray(scan.shape_xyz, dtype=np.float64)).min())
 
 
+def written_step_ratio(scan: Scan) -> float:
+    """h of the grid the scene writes over h of the scan's own (:func:`scan_voxel_length`): 0.5 where a
+    doubled one-voxel axis (:func:`one_voxel_axes_doubled`) is the scan's smallest voxel edge, else 1."""
+    if not one_voxel_axes_doubled(scan):
+        return 1.0
+    cols = np.linalg.norm(np.asarray(scan.to_world, dtype=np.float64)[:3, :3], axis=0)
+    written = np.asarray([2 if n == 1 else n for n in scan.shape_xyz], dtype=np.float64)
+    return float((cols / written).min()) / scan_voxel_length(scan)
+
+
 def _as_written(scan: Scan, settings: SceneSettings, comment: str = ""):
     """``(data, settings, comment)`` of the scene :func:`write_scene` writes and :func:`load_scene` loads: an
     oblique scan's one-voxel axes doubled (:func:`one_voxel_axes_doubled`), with the pinned
