@@ -72,10 +72,10 @@ def test_truncated_and_lying_vol_files(tmp_path, capsys):
 
 def test_absurd_grid_is_refused_before_allocating(tmp_path):
     # A header claiming 4096^3 (a 256 GiB float grid): refused from the
-    # header alone, with the estimate, before any byte of it is read.
+    # header alone, with the estimate, before any byte of it is read (review74: 8.5 bytes per voxel, 544 GiB).
     path = tmp_path / "huge.vol"
     path.write_bytes(HEADER.pack(b"VOL", 3, 1, 4096, 4096, 4096, 1, 0, 0, 0, 1, 1, 1))
-    with pytest.raises(SceneError, match=r"4096x4096x4096x1 grid needs about 1024\.0 GiB.*refusing before allocating"):
+    with pytest.raises(SceneError, match=r"4096x4096x4096x1 grid needs about 544\.0 GiB.*refusing before allocating"):
         check_vol(str(path), memory=24 * 2**30)
 
 

@@ -157,9 +157,12 @@ def test_the_grid_memory_check_counts_what_order_post_adds_and_refuses_pre_by_na
     data = np.linspace(0, 1, 16**3, dtype=np.float32).reshape(16, 16, 16)
     vol = tmp_path / "g.vol"
     volfile.write_vol(str(vol), data)
-    volfile.check_vol(str(vol), memory=100_000)  # 16 bytes per voxel: 65.5 KB
-    with pytest.raises(SceneError, match="16 bytes per voxel"):
-        volfile.check_vol(str(vol), memory=60_000)
+    # (review74: 8.5 bytes per voxel, 34.8 KB, besides RENDER_BYTES, 40 MiB for any render, left out here;
+    # review15's 16 counted a host copy review70 removed; pre's 24 bytes per padded voxel: 255 KB)
+    monkeypatch.setattr(volfile, "RENDER_BYTES", 0)
+    volfile.check_vol(str(vol), memory=100_000)
+    with pytest.raises(SceneError, match="8.5 bytes per voxel"):
+        volfile.check_vol(str(vol), memory=30_000)
     monkeypatch.setattr(volfile, "available_memory", lambda: 100_000)
     integ = {"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 1 1 1 1 0.8"}
     img = render(mi.load_dict(grid_scene(data, integrator=integ, env=[1, 1, 1])), spp=1)
@@ -173,7 +176,7 @@ def test_the_grid_memory_check_counts_what_order_post_adds_and_refuses_pre_by_na
         exc = exc.__cause__ or exc.__context__
     ours = [e for e in chain if isinstance(e, OptionError)]
     assert ours, chain
-    assert re.match(r"order='pre' classifies the 16x16x16 grid into an RGBA grid, about .* GiB more \(32 bytes "
+    assert re.match(r"order='pre' classifies the 16x16x16 grid into an RGBA grid, about .* GiB more \(24 bytes "
                     r"per voxel\), but .* GiB are available: use order='post'", str(ours[0]))
     assert cli._friendly(info.value).startswith("order='pre' classifies")  # rcq's one line
 

@@ -175,10 +175,12 @@ def test_memory_checks_read_the_gpu_on_cuda(monkeypatch, tmp_path):
     import struct
 
     path = tmp_path / "big.vol"
-    n = 512  # 512^3 x 16 bytes = 2 GiB estimated; the file itself only its header (refused before the size check)
+    # 512^3 x 8.5 bytes + 20 MiB = 1.1 GiB estimated (review74; 16 bytes, 2 GiB, before); the file itself
+    # only its header (refused before the size check)
+    n = 512
     path.write_bytes(b"VOL" + bytes([3]) + struct.pack("<iiiii", 1, n, n, n, 1) + struct.pack("<6f", 0, 0, 0, 1, 1, 1))
     monkeypatch.setattr(volfile, "gpu_free_memory", lambda device=0: 2**30)
-    with pytest.raises(SceneError, match=r"needs about 2\.0 GiB .* but 1\.0 GiB are available"):
+    with pytest.raises(SceneError, match=r"needs about 1\.1 GiB .* but 1\.0 GiB are available"):
         volfile.check_vol(str(path))
     monkeypatch.setattr(mi, "variant", lambda: "llvm_ad_rgb")  # the host's 5 GiB: on to the size check
     with pytest.raises(SceneError, match="but the file has"):

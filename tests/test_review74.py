@@ -225,3 +225,64 @@ def test_written_step_ratio():
     assert written_step_ratio(scan((1, 1, 12), (1.5, 2, 1.0), _ROT)) == pytest.approx(0.75)
     assert written_step_ratio(scan((1, 1, 12), (1.5, 2, 2.5), np.eye(3))) == 1.0
     assert written_step_ratio(scan((1, 1, 1), (1.5, 2, 2.5), _ROT)) == pytest.approx(0.5)
+
+
+_MEMORY_CHILD = r"""
+import os, sys
+def rss():
+    return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+def hwm():  # this process's own peak (ru_maxrss keeps pytest's across fork and exec: 31 bytes per voxel here)
+    return next(int(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith("VmHWM:"))
+import rcq, drjit as dr
+rcq.set_variant("llvm_ad_rgb")
+from rcq.io.scene import load_scene, render
+base = rss()
+scene = load_scene(sys.argv[1])
+dr.sync_thread()
+loaded = rss()
+render(scene, spp=1)
+print(base, loaded, hwm())
+"""
+
+
+@pytest.mark.parametrize("order", ["post", "pre"])
+def test_memory_estimates_match_a_256_cubed_grids_peak(tmp_path, order):
+    """A user renders a 256^3 float32 ``.vol`` (a scene XML, 64x64, linear TF) in order post and pre, each in
+    a fresh process; measured: the resident memory before loading, after Mitsuba loads the scene, and the
+    peak after the first frame (VmHWM).
+
+    Before: the check before loading counted BYTES_PER_VOXEL = 16 (Mitsuba's grid and a host copy review70
+    removed): 256 MiB where post's peak is 154 MiB over the memory before (+66 %); the grid's check counted
+    GRID_BYTES = 12 for what rcq adds: 192 MiB where it adds 84 MiB (+129 %), and pre's PRE_BYTES = 32 more
+    per padded voxel, 741 MiB in all where pre adds 486 MiB (+52 %): grids that fitted were refused. Now 8.5
+    bytes per voxel, 4.5 and 24, each with RENDER_BYTES (20 MiB, a first render's own): 156, 92 and 504 MiB,
+    within 10 % of the measures (20 % asserted; benchmarks/memory_estimates.py: 384^3 too, BENCHMARKS.md)."""
+    import subprocess
+    import sys
+
+    from rcq.io import volfile
+    from rcq.volume import grid as G
+
+    n = 256
+    z, y, x = np.mgrid[0:n, 0:n, 0:n].astype(np.float32) / (n - 1) - 0.5
+    volfile.write_vol(str(tmp_path / "g.vol"), np.exp(-(x * x + y * y + z * z) / 0.08).astype(np.float32))
+    del x, y, z
+    (tmp_path / "g.xml").write_text(f"""<scene version="3.0.0">
+    <integrator type="raycast"><string name="tf" value="linear"/><string name="order" value="{order}"/>
+        <string name="tf_points" value="0 0 0 0 0; 0.5 0.9 0.6 0.3 0.1; 1 1 1 1 0.7"/></integrator>
+    <sensor type="perspective"><float name="fov" value="40"/>
+        <transform name="to_world"><lookat origin="2.5, 1.8, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="64"/></film></sensor>
+    <shape type="cube"><bsdf type="null"/><medium type="heterogeneous" name="interior">
+        <volume type="gridvolume" name="sigma_t"><string name="filename" value="g.vol"/></volume></medium></shape>
+</scene>""", encoding="utf-8")
+    out = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, str(tmp_path / "g.xml")], capture_output=True,
+                         text=True, timeout=600, cwd=str(tmp_path))
+    assert out.returncode == 0, out.stderr[-2000:]
+    base, loaded, peak = (int(v) for v in out.stdout.split()[-3:])
+    voxels, padded = n ** 3, (n + 6) ** 3
+    rcq_adds = G.GRID_BYTES * voxels + volfile.RENDER_BYTES + (G.PRE_BYTES * padded if order == "pre" else 0)
+    assert abs(rcq_adds / (peak - loaded) - 1) < 0.2, (rcq_adds, peak - loaded)
+    if order == "post":  # the check before loading: the least any order needs
+        total = volfile.BYTES_PER_VOXEL * voxels + volfile.RENDER_BYTES
+        assert abs(total / (peak - base) - 1) < 0.2, (total, peak - base)

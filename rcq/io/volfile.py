@@ -60,9 +60,18 @@ def write_vol(path: str, data: np.ndarray) -> None:
             os.unlink(tmp)
 
 
-# Mitsuba's float32 grid and what rcq adds in order post (rcq.volume.grid.GRID_BYTES; order="pre"'s RGBA grid
-# is checked when it is made): the least any render needs
-BYTES_PER_VOXEL = 4 + 12
+#: What a render of a float32 grid needs per voxel at its peak, the least of any order (``order="pre"``'s RGBA
+#: grid is checked when it is made): Mitsuba's float32 grid (4 bytes; reading a .vol it holds two for a
+#: moment, 8.1 to 8.2 bytes per voxel at that peak) and what rcq adds (rcq.volume.grid.GRID_BYTES: since
+#: review70 rcq reads Mitsuba's grid in place on LLVM, with no host copy of its own), plus
+#: :data:`RENDER_BYTES`. Measured (review74, benchmarks/memory_estimates.py, LLVM, post, float32, VmHWM): the
+#: peak over the memory before loading 8.32 bytes per voxel + 21 MiB (256^3: 154 MiB, 384^3: 470 MiB); a
+#: scan's render (its float32 copy, then the same) about 8.5. Before: 16, counting the host copy review70
+#: removed (1.8 times the 384^3 peak: refused grids that fitted)
+BYTES_PER_VOXEL = 4 + 4.5
+#: What a first render adds whatever the grid's size (its kernels' compilation, the film, Dr.Jit's caches):
+#: the intercept of the measures at 256^3 and 384^3, 8 to 26 MiB (float32 and float16; uint8 79)
+RENDER_BYTES = 20 << 20
 
 
 def available_memory() -> int | None:
@@ -171,12 +180,13 @@ def check_vol(path: str, memory: int | None = None) -> tuple[int, int, int, int]
     if min(x, y, z, c) <= 0:
         raise SceneError(f"volume file {path!r}: header gives a size of {x}x{y}x{z}x{c}")
     voxels = x * y * z
-    need = voxels * (BYTES_PER_VOXEL + 4 * (c - 1))
+    need = int(voxels * (BYTES_PER_VOXEL + 4 * (c - 1))) + RENDER_BYTES
     memory = available_memory() if memory is None else memory
     if memory is not None and need > memory:
         raise SceneError(
             f"volume file {path!r}: a {x}x{y}x{z}x{c} grid needs about {need / 2**30:.1f} GiB "
-            f"({BYTES_PER_VOXEL} bytes per voxel: Mitsuba's copy, rcq's copy and lookup) but "
+            f"({BYTES_PER_VOXEL:g} bytes per voxel: Mitsuba's grid and rcq's lookup, and "
+            f"{RENDER_BYTES >> 20} MiB for the render) but "
             f"{memory / 2**30:.1f} GiB are available; refusing before allocating"
         )
     expected = HEADER.size + 4 * voxels * c

@@ -113,12 +113,13 @@ def check_render_memory(scan: Scan) -> None:
     from rcq.io import volfile
 
     x, y, z = scan.shape_xyz
-    need = x * y * z * volfile.BYTES_PER_VOXEL
+    need = int(x * y * z * volfile.BYTES_PER_VOXEL) + volfile.RENDER_BYTES
     avail = volfile.available_memory()
     if avail is not None and need > avail:
         raise SceneError(f"scan {scan.source!r}: rendering its {x}x{y}x{z} voxels needs about {need / 2**30:.1f} "
-                         f"GiB ({volfile.BYTES_PER_VOXEL} bytes per voxel: Mitsuba's float32 grid, rcq's copy and "
-                         f"lookup) but {avail / 2**30:.1f} GiB are available: crop or downsample it first (e.g. "
+                         f"GiB ({volfile.BYTES_PER_VOXEL:g} bytes per voxel: its float32 grid and rcq's lookup, "
+                         f"and {volfile.RENDER_BYTES >> 20} MiB for the render) but {avail / 2**30:.1f} GiB are "
+                         "available: crop or downsample it first (e.g. "
                          "SimpleITK's sitk.Shrink(img, [2, 2, 2]): an eighth of the voxels), or render on a "
                          "larger machine")
 

@@ -194,28 +194,36 @@ class Grid:
         return self.lookup.stored(self.data[lo:hi])
 
 
-#: What rcq adds per voxel of a grid in ``order`` post (and preintegrated): its float32 host copy, the padded
-#: device copy in bricks and the block bounds (measured at 384^3 and 512^3, float32 to uint8: 6.5 to 7.4 bytes
-#: per voxel more from one to the other, 9.2 to 10.2 in all at 512^3 with the first frame; benchmarks/memory.py)
-GRID_BYTES = 12
+#: What rcq adds per voxel of a grid in ``order`` post (and preintegrated) at its first render: the padded
+#: lookup in bricks and the block bounds (on LLVM it reads Mitsuba's grid in place, review70), plus
+#: :data:`rcq.io.volfile.RENDER_BYTES`. Measured (review74, benchmarks/memory_estimates.py, LLVM, VmHWM): the
+#: peak over the loaded scene 4.31 bytes per voxel + 15 MiB in float32 (256^3: 84 MiB, 384^3: 248 MiB), 4.2
+#: to 4.5 in float16, 2.5 + 78 MiB in uint8. Before: 12, counting the host copy review70 removed (2.6 times
+#: the 384^3 measure). A CUDA variant still copies the grid to the host: :data:`HOST_COPY_BYTES` more there
+GRID_BYTES = 4.5
+#: rcq's float32 host copy of the grid where it cannot read Mitsuba's in place (a CUDA variant)
+HOST_COPY_BYTES = 4
 #: What ``order="pre"`` adds to that per padded voxel: the RGBA grid (16 bytes) and its classification's
-#: temporaries (measured 22.8 to 27.5 bytes per voxel more than post from 384^3 to 512^3)
-PRE_BYTES = 32
+#: temporaries (review74: measured 23.4 and 23.5 bytes per padded voxel more than post at 256^3 and 384^3 in
+#: float32, 18.4 to 21.6 in float16 and uint8; before: 32)
+PRE_BYTES = 24
 
 
 def _check_memory(shape) -> None:
     """Refuse a grid whose copies (rcq's array and lookup; ``order="pre"``'s RGBA grid is checked when it
     is made, :func:`check_pre_memory`) would not fit in the available memory, before making them."""
-    from rcq.io.volfile import available_memory
+    from rcq.io.volfile import RENDER_BYTES, available_memory
 
     voxels = int(np.prod(shape[:3]))
-    need = voxels * GRID_BYTES
+    per = GRID_BYTES + (0 if mi.variant().startswith("llvm_") else HOST_COPY_BYTES)
+    need = int(voxels * per) + RENDER_BYTES
     avail = available_memory()
     if avail is not None and need > avail:
         z, y, x = shape[:3]
         raise SceneError(
-            f"a {x}x{y}x{z} grid needs about {need / 2**30:.1f} GiB more (rcq's copy and lookup, {GRID_BYTES} "
-            f"bytes per voxel) but {avail / 2**30:.1f} GiB are available; refusing before allocating"
+            f"a {x}x{y}x{z} grid needs about {need / 2**30:.1f} GiB more (rcq's lookup, {per:g} bytes per voxel, "
+            f"and {RENDER_BYTES >> 20} MiB for the render) but {avail / 2**30:.1f} GiB are available; refusing "
+            "before allocating"
         )
 
 
