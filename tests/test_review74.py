@@ -286,3 +286,110 @@ def test_memory_estimates_match_a_256_cubed_grids_peak(tmp_path, order):
     if order == "post":  # the check before loading: the least any order needs
         total = volfile.BYTES_PER_VOXEL * voxels + volfile.RENDER_BYTES
         assert abs(total / (peak - base) - 1) < 0.2, (total, peak - base)
+
+
+_SPECTRAL_CHILD = r"""
+import json, sys
+import numpy as np
+import rcq
+rcq.set_variant("llvm_ad_spectral")
+import mitsuba as mi
+folder = sys.argv[1]
+def scene(vol):
+    T = mi.ScalarTransform4f
+    return mi.load_dict({"type": "scene", "integrator": {"type": "raycast", "samples_per_voxel": 4.0},
+        "env": {"type": "constant", "radiance": 0.5},
+        "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "heterogeneous", "scale": 4.0,
+            "albedo": 0.0, "sigma_t": {"type": "gridvolume", "filename": f"{folder}/{vol}.vol", "accel": False,
+                                       "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}}}})
+out = {}
+for vol in ("one", "three", "three_zeros", "coloured"):
+    try:
+        out[vol] = np.array(mi.render(scene(vol), spp=1)).tolist()
+    except Exception as e:
+        while e.__cause__ or e.__context__:
+            e = e.__cause__ or e.__context__
+        out[vol] = type(e).__name__ + ": " + str(e)
+print(json.dumps(out))
+"""
+
+
+def test_an_equal_channel_vol_in_a_spectral_variant(tmp_path):
+    """A user renders, in ``llvm_ad_spectral`` (mitsuba's wheel has it), an 8^3 blob (values 8.5e-5 to 0.83)
+    written as a .vol of 3 equal channels, beside the same as one channel; and the blob with its voxels below
+    0.3 set to 0, and a coloured one (channels x 1, 0.5, 0.2).
+
+    Mitsuba upsamples a 3-channel .vol into spectra at loading: 4 channels, the sRGB model's coefficients of
+    rgb / (2 max(rgb)) and the scale 2 max(rgb) (src/volumes/grid.cpp); a grey voxel's coefficients are 0
+    (a flat 0.5), a voxel of 0 reads (0, 0, -8192). Before: each 3-channel grid was refused as "the 'sigma_t'
+    grid has 4 channels ... and these differ. Select one channel when writing the .vol file", channels the
+    file did not have (where llvm_ad_rgb renders it), and the placement probe's eval_1 would have thrown
+    ("conversion into spectra was requested"). Now the equal-channel grid renders as its field (scale / 2):
+    its image equals the one-channel grid's (mean 0.396); the one with zeros (Mitsuba's own lookup there is
+    the product of two interpolations, half the grey field halfway to a 0 voxel) and the coloured one are
+    refused naming the spectral variant and to write one channel."""
+    import json
+    import subprocess
+    import sys
+
+    import mitsuba as mi
+
+    from rcq.io.volfile import write_vol
+
+    if "llvm_ad_spectral" not in mi.variants():
+        pytest.skip("this Mitsuba build has no llvm_ad_spectral")
+    n = 8
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1.0) - 0.5
+    blob = np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08).astype(np.float32)[..., None]
+    zeros = np.where(blob < 0.3, np.float32(0), blob)
+    write_vol(str(tmp_path / "one.vol"), blob)
+    write_vol(str(tmp_path / "three.vol"), np.repeat(blob, 3, axis=-1))
+    write_vol(str(tmp_path / "three_zeros.vol"), np.repeat(zeros, 3, axis=-1))
+    write_vol(str(tmp_path / "coloured.vol"), np.repeat(blob, 3, axis=-1) * np.float32([1.0, 0.5, 0.2]))
+    run = subprocess.run([sys.executable, "-c", _SPECTRAL_CHILD, str(tmp_path)], capture_output=True, text=True,
+                         timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    assert isinstance(out["one"], list) and isinstance(out["three"], list), out["three"]
+    one, three = np.array(out["one"]), np.array(out["three"])
+    assert 0.3 < one[..., :3].mean() < 0.45
+    np.testing.assert_allclose(three, one, rtol=0, atol=1e-6)
+    assert out["three_zeros"].startswith("SceneError") and "are 0 (or below 5e-9)" in out["three_zeros"]
+    assert "'llvm_ad_spectral'" in out["three_zeros"] and "with one channel" in out["three_zeros"]
+    assert out["coloured"].startswith("SceneError") and "3 channels differ" in out["coloured"], out["coloured"]
+    assert "'llvm_ad_spectral'" in out["coloured"] and "has 4 channels" not in out["coloured"]
+
+
+def test_spectral_grey_decodes_mitsubas_upsampling(monkeypatch):
+    """rcq.volume.grid._spectral_grey on 4-channel data as Mitsuba writes it in a spectral variant (monkeypatched
+    variant; no render): coefficients 0 and scale 2v give v exactly (0.8258629 from 1.6517258); a third
+    coefficient of -5.96e-8 (Mitsuba's rounding of 0.5) gives the scale times 0.5 - 1.5e-8; one of -8192 (a
+    voxel of 0) is refused, and a first coefficient of 1e-3 (a colour) too; in an RGB variant, or with 1 or 3
+    channels, None (the data is not upsampled)."""
+    import mitsuba as mi
+
+    from rcq.errors import SceneError
+    from rcq.volume import grid as G
+
+    grey = np.zeros((1, 1, 2, 4), np.float32)
+    grey[..., 3] = [1.6517258, 0.5]
+    assert G._spectral_grey(grey, "sigma_t") is None  # llvm_ad_rgb: a user's 4-channel grid, not upsampled
+    monkeypatch.setattr(mi, "variant", lambda: "llvm_ad_spectral")
+    got = G._spectral_grey(grey, "sigma_t")
+    assert got.shape == (1, 1, 2, 1) and got.dtype == np.float32
+    assert got.ravel().tolist() == [np.float32(0.8258629), 0.25]
+    near = grey.copy()
+    near[..., 2] = -5.960465e-08
+    assert abs(float(G._spectral_grey(near, "sigma_t")[0, 0, 0, 0]) / 0.8258629 - (1 - 2.98e-8)) < 1e-7
+    black = grey.copy()
+    black[0, 0, 1, 2] = -8192.0
+    with pytest.raises(SceneError, match="1 of its 2 voxels are 0"):
+        G._spectral_grey(black, "sigma_t")
+    colour = grey.copy()
+    colour[0, 0, 0, 0] = 1e-3
+    with pytest.raises(SceneError, match="'albedo' grid's 3 channels differ"):
+        G._spectral_grey(colour, "albedo")
+    assert G._spectral_grey(grey[..., :3], "sigma_t") is None and G._spectral_grey(grey[..., :1], "x") is None

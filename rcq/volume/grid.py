@@ -593,6 +593,50 @@ def _host_values(tensor) -> np.ndarray:
     return np.array(tensor, dtype=np.float32)
 
 
+def _spectral_grey(values: np.ndarray, name: str) -> np.ndarray | None:
+    """A gridvolume's data in a spectral variant, where Mitsuba upsampled its 3 channels into spectra at loading
+    (``src/volumes/grid.cpp``: 4 channels, the sRGB model's 3 coefficients of rgb / max(2 max(rgb), 1e-8) and
+    that scale 2 max(rgb); a .vol of 3 channels, not ``raw``), as the scalar field of its equal channels:
+    scale / 2, (Z, Y, X, 1) float32, where every voxel's coefficients are 0 (a flat spectrum of 0.5: Mitsuba's
+    lookup is then the scale's trilinear lookup times 0.5, the field's; within :data:`SPECTRAL_GREY_COEFF`, each
+    voxel's scale times its spectrum's value). None where the data is not such
+    a grid. A SceneError, naming the variant and what to write, where the coefficients are not all 0: channels
+    that differ (a colour that varies with the wavelength), or equal channels with voxels of 0 or below 5e-9
+    (the sRGB model's black, coefficients 0, 0, -8192): Mitsuba interpolates the scale and the spectra apart
+    and multiplies them, a field that is not the grey one's between such a voxel and the others (half of it
+    halfway to a 0 voxel), which no single lookup of rcq's reproduces (review74: an equal-channel .vol was
+    refused in llvm_ad_spectral as "4 channels ... these differ", channels the user's file did not have)."""
+    variant = mi.variant() or ""
+    if "spectral" not in variant or values.ndim != 4 or values.shape[3] != 4:
+        return None
+    coeff, scale = values[..., :3], values[..., 3]
+    one = ("Write the .vol file with one channel (rcq.io.volfile.write_vol(path, data[..., :1])): Mitsuba reads "
+           "one channel as the scalar field in every variant; or render in an RGB variant (llvm_ad_rgb)")
+    if np.any(coeff[..., :2] != 0):
+        raise SceneError(
+            f"the '{name}' grid's 3 channels differ: in the spectral variant {variant!r} Mitsuba turns them into "
+            "a spectrum per voxel (4 channels: the sRGB model's coefficients and a scale), a colour that varies "
+            f"with the wavelength, and the ray caster needs one value per voxel. {one}")
+    c = coeff[..., 2]
+    off = int(np.count_nonzero(np.abs(c) > SPECTRAL_GREY_COEFF))
+    if off:
+        raise SceneError(
+            f"the '{name}' grid's 3 channels are equal, but in the spectral variant {variant!r} Mitsuba turns them "
+            f"into a spectrum and a scale per voxel, and {off} of its {scale.size} voxels are 0 (or below 5e-9): "
+            "Mitsuba interpolates their spectra (black) apart from the scale and multiplies the two, a field "
+            "that is not the grey one between them and their neighbours (half of it halfway to a 0 voxel), "
+            f"which the ray caster's one lookup cannot follow. {one}")
+    # Mitsuba's srgb_model_eval of (0, 0, c): 0.5 c / sqrt(c^2 + 1) + 0.5 (include/mitsuba/render/srgb.h)
+    c = c.astype(np.float64)
+    return (scale * (0.5 * c / np.sqrt(c * c + 1.0) + 0.5)).astype(np.float32)[..., None]
+
+
+#: the largest third coefficient of a spectral variant's upsampled grey voxel taken as grey: Mitsuba's
+#: rgb / (2 max(rgb)) is 0.5 within a float32 rounding, which its sRGB table reads as 0 or -5.96e-8 (a
+#: spectrum of 0.5 - 1.5e-8, taken exactly); a voxel of 0 reads -8192 (black), one of 1e-12 -50
+SPECTRAL_GREY_COEFF = 1e-6
+
+
 def _device_values(tensor):
     """The flat float32 device array of a ``sigma_t.data`` tensor of one channel (its values, detached),
     for :meth:`Grid.store`; None where it is not one."""
@@ -653,6 +697,8 @@ def _albedo(params, default):
     its placement, filter and wrap mode (Mitsuba's example scenes and converters write constant fields so)."""
     if "albedo.data" in params:
         values = _host_values(params["albedo.data"])  # min and max exact; the mean in float64
+        grey = _spectral_grey(values, "albedo")  # a spectral variant's upsampled grey: its field
+        values = values if grey is None else grey
         flat = values.reshape(-1, values.shape[-1]) if values.ndim == 4 else values.reshape(-1, 1)
         if flat.size == 0:
             return None, None, None
@@ -751,6 +797,9 @@ def _grid_of(shape, data_format: str) -> Grid:
         _check_memory(tensor.shape)
         data = _host_values(tensor)
         device = _device_values(tensor)
+        grey = _spectral_grey(data, "sigma_t")
+        if grey is not None:  # a spectral variant's upsampled 3-channel grid of a grey field: that field
+            data, device = grey, None
     # mi.traverse's key of the grid, where the shape has an id (a load_dict key, an XML id)
     key = f"'{shape.id()}.interior_medium.sigma_t.data'" if shape.id() else "'...sigma_t.data'"
     if data.ndim != 4:  # a (Z, Y, X) tensor left by params.update() after Mitsuba's own refusal of it

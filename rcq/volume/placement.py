@@ -202,6 +202,7 @@ class _Probe:
     def __init__(self, tensor, vol):
         self.tensor, self.vol = tensor, vol
         self.shape = tuple(int(s) for s in tensor.shape)  # (Z, Y, X, C)
+        self.spectral = spectral_upsampled(self.shape)
         self.gain = 1.0
         self._axis, self._ramp = None, None
         if self.shape[3] > 1:  # eval_1 returns the luminance or mean of the channels: divide by its gain
@@ -228,7 +229,9 @@ class _Probe:
         p32 = np.asarray(points, dtype=np.float32)
         it = dr.zeros(mi.Interaction3f, len(p32))
         it.p = mi.Point3f(*(_aligned(p32[:, i]) for i in range(3)))
-        v = self.vol.eval_1(it)
+        # a spectral variant's upsampled grid refuses eval_1 ("conversion into spectra was requested"): its
+        # spectrum's first wavelength, of the probe's zero data (coefficients 0: a flat 0.5 times the scale)
+        v = self.vol.eval(it)[0] if self.spectral else self.vol.eval_1(it)
         dr.set_grad(self.tensor, tangent)
         # Keep the edges: with several channels the texture's storage is an AD node computed from the
         # tensor (repacked to 4 channels), and clearing its edge would cut the next probe off the tensor.
@@ -238,6 +241,13 @@ class _Probe:
     def __call__(self, axis: int, points: np.ndarray):
         """(float32 points as float64, R_axis at them)."""
         return self._forward(points, self._ramp_for(axis))
+
+
+def spectral_upsampled(shape) -> bool:
+    """Whether a gridvolume's data of ``shape`` (Z, Y, X, C) is a spectral variant's upsampled RGB grid: 4
+    channels, the sRGB model's 3 coefficients and a scale, which Mitsuba looks up as a spectrum and refuses to
+    look up as one value (``src/volumes/grid.cpp``: a 3-channel grid read in a spectral variant, not ``raw``)."""
+    return "spectral" in (mi.variant() or "") and len(shape) == 4 and int(shape[3]) == 4
 
 
 def _aligned(values: np.ndarray) -> np.ndarray:
@@ -258,6 +268,22 @@ def _ramp_probe(params, key, vol):
     """Gradients on the data for the time of the probe, the user's state restored after."""
     tensor = params[key]
     was_enabled = dr.grad_enabled(tensor)
+    if spectral_upsampled(tuple(tensor.shape)):
+        # Mitsuba's lookup of such a grid is the product of the scale's and the coefficients' lookups: its
+        # derivative along a ramp is the ramp's lookup only where the coefficients are the same at every
+        # corner. The probe reads zeros (coefficients 0, the spectrum a flat 0.5 of the scale), the data put
+        # back after: the placement is the gridvolume's, whatever its values.
+        user = type(tensor)(tensor)
+        probe = dr.zeros(type(tensor), tensor.shape)
+        dr.enable_grad(probe)
+        params[key] = probe
+        params.update()
+        try:
+            yield _Probe(params[key], vol)
+        finally:
+            params[key] = user
+            params.update()
+        return
     if was_enabled:
         # The user's tensor may be an AD node computed from their own variables (params[key] = f(x)),
         # whose edges lie outside mi.render's isolate_grad scope: a forward traversal through it fails
