@@ -82,10 +82,10 @@ def test_absurd_grid_is_refused_before_allocating(tmp_path):
 def test_zero_and_negative_image_size(capsys):
     err = _cli_error(capsys, scene_path("absorb.xml"), "-o", "/tmp/never.exr", "-D", "res=0")
     assert "image size must be positive (got 0x0;" in err
-    # Mitsuba's own error for a negative size (this once looped forever in
-    # rcq's error reporting, on an exception chained to itself).
+    # a negative size (Mitsuba's own error once looped forever in rcq's error reporting, on an exception
+    # chained to itself; review74: refused before Mitsuba, naming the -D, for Mitsuba's "[0, 4294967295]")
     err = _cli_error(capsys, scene_path("absorb.xml"), "-o", "/tmp/never.exr", "-D", "res=-3")
-    assert "value -3 is out of bounds" in err
+    assert "the film's 'width' is -3 (-D res=-3): an image needs a positive number of pixels" in err, err
 
 
 def test_unknown_raycast_option_in_xml(tmp_path, capsys):

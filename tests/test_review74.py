@@ -393,3 +393,43 @@ def test_spectral_grey_decodes_mitsubas_upsampling(monkeypatch):
     with pytest.raises(SceneError, match="'albedo' grid's 3 channels differ"):
         G._spectral_grey(colour, "albedo")
     assert G._spectral_grey(grey[..., :3], "sigma_t") is None and G._spectral_grey(grey[..., :1], "x") is None
+
+
+def test_a_sweep_whose_manifest_was_lost_resumes_on_its_own_scene(tmp_path, capsys):
+    """``rcq sweep demo --param order=post,pre -D res=8 -o DIR``, then ``DIR/sweep.json`` removed (a user's
+    clean-up, a copy that left it out), then the same sweep again, and iso's into the folder.
+
+    Before: the rerun was refused, "'DIR' holds a sweep of (an unrecorded scene), not of .../demo.xml; ... pass
+    --fresh to replace it": the only way on rendered everything again, though every record's key names demo.xml
+    and its content. Now the records' keys are read: the rerun keeps both images ("done before, kept"), and
+    iso's sweep is refused naming the scene the records are of (demo.xml, its content's digest)."""
+    out = tmp_path / "sw"
+    base = ["sweep", "demo", "--param", "order=post,pre", "-D", "res=8", "-D", "spp=1", "-o", str(out)]
+    rc, _, err = _sweep(base + ["-q"], capsys)
+    assert rc == 0, err
+    (out / "sweep.json").unlink()
+    rc, said, err = _sweep(base, capsys)
+    assert rc == 0, err
+    assert said.count("done before, kept") == 2 and "has no sweep.json, but its records are of demo.xml" in said
+    (out / "sweep.json").unlink()
+    rc, _, err = _sweep(["sweep", "iso", "--param", "order=post,pre", "-D", "res=8", "-o", str(out)], capsys)
+    assert rc == 2 and "its records name demo.xml (content " in err and "iso.xml's content is" in err, err
+
+
+def test_cli_out_of_range_values_name_where_they_came_from(tmp_path, capsys):
+    """``rcq render demo -D res=-4``, ``rcq sweep demo --param samples_per_voxel=0.1,1`` and ``--reference
+    samples_per_voxel=100``.
+
+    Before: Mitsuba's "Property "height": value -4 is out of bounds, must be in the range [0, 4294967295]" (a
+    range whose 0 rcq refuses too), and "raycast: 'samples_per_voxel' must lie in [0.5, 64] (got 0.1)" for
+    both sweeps, the flag that gave it left out. Now "the film's 'width' is -4 (-D res=-4): an image needs a
+    positive number of pixels along each side", and "sweep: --param samples_per_voxel=0.1: ..." and "sweep:
+    --reference samples_per_voxel=100: ..."."""
+    rc, _, err = _sweep(["render", "demo", "-o", str(tmp_path / "x.exr"), "-D", "res=-4"], capsys)
+    assert rc == 2 and "the film's 'width' is -4 (-D res=-4): an image needs a positive number" in err, err
+    out = str(tmp_path / "sw")
+    rc, _, err = _sweep(["sweep", "demo", "--param", "samples_per_voxel=0.1,1", "-D", "res=8", "-o", out], capsys)
+    assert rc == 2 and "sweep: --param samples_per_voxel=0.1: 'samples_per_voxel' must lie in [0.5, 64]" in err, err
+    rc, _, err = _sweep(["sweep", "demo", "--param", "samples_per_voxel=1,2", "--reference", "samples_per_voxel=100",
+                         "-D", "res=8", "-o", out], capsys)
+    assert rc == 2 and "sweep: --reference samples_per_voxel=100: 'samples_per_voxel' must lie" in err, err

@@ -410,7 +410,12 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
             if renderer is None:
                 raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator "
                                   "is not raycast")
-            combined = renderer.options.with_(**opts)
+            flag = "--reference" if reference and config is configs[-1] else "--param"
+            try:  # the values named as given (review74: "raycast: 'samples_per_voxel' must lie in [0.5, 64] (got
+                combined = renderer.options.with_(**opts)  # 0.1)", which flag gave it left to guess)
+            except OptionError as exc:
+                given = " ".join(f"{flag} {k}={v}" for k, v in config.items() if k in opts)
+                raise OptionError(f"sweep: {given}: {str(exc).removeprefix('raycast: ')}") from None
             if config is not configs[-1] or not reference:  # the sweep's combinations (not the reference)
                 for n in swept_options:
                     unused.setdefault(n, []).append(combined.unused(n))
@@ -487,6 +492,28 @@ def _sweep_outputs(out_dir: str) -> list[str]:
 
 #: what a sweep writes whatever its parameters: without a manifest, a folder holding one is not rcq's to fill
 _TABLES = ("results.csv", "contact_sheet.png", "reference.png")
+
+
+def _records_scene(out_dir: str, here: str, sha: str) -> str:
+    """The scene a folder's records (without its manifest, sweep.json) were rendered from, by their keys:
+    ``here`` where every record names a scene file of its name and content (``sha``), else the names and
+    digests they hold, or "(an unrecorded scene)" where none says (review74: a sweep whose sweep.json was lost
+    was refused when rerun on its own scene, --fresh, which renders everything again, the only way offered)."""
+    seen = set()
+    for n in os.listdir(out_dir):
+        if not n.endswith(".json") or n == "results.json" or not _a_sweeps(out_dir, n):
+            continue
+        try:
+            with open(os.path.join(out_dir, n), encoding="utf-8") as fh:
+                key = json.load(fh).get("key") or {}
+            seen.add((str(key.get("scene")), str(key.get("scene_sha256"))))
+        except (OSError, ValueError, AttributeError):
+            seen.add(("?", "?"))
+    if seen == {(os.path.basename(here), sha)}:
+        return here
+    named = sorted(f"{name} (content {digest[:12]})" for name, digest in seen if name not in ("None", "?"))
+    return ("(an unrecorded scene: its records name " + ", ".join(named) + f"; {os.path.basename(here)}'s "
+            f"content is {sha[:12]})") if named else "(an unrecorded scene)"
 
 
 def _a_sweeps(out_dir: str, n: str, stems=()) -> bool:
@@ -566,7 +593,10 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
                                  f"({held}): taken as its sweep (images whose keys differ are rendered again)")
                     held = here
         elif any(_a_sweeps(out_dir, n, stems) for n in os.listdir(out_dir)):
-            held = "(an unrecorded scene)"
+            held = _records_scene(out_dir, here, sha)
+            if held == here and progress is not None and write:
+                progress(f"{out_dir} has no {MANIFEST}, but its records are of {os.path.basename(here)} as it is "
+                         "now (the same content): taken as its sweep")
         if held is not None and held != here:
             if not fresh:
                 raise OptionError(f"sweep: {out_dir!r} holds a sweep of {held}, not of {here}; "

@@ -291,6 +291,7 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     path = os.fsdecode(os.fspath(path))  # a pathlib.Path from Python (mi.load_file takes a str only)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     check_defines(path, defines)
+    _check_film_sides(path, defines)
     vols = volume_files(path, defines)
     vols += [f for f in scene_files(path, defines) if f.endswith(".vol") and f not in vols and os.path.isfile(f)]
     for vol in vols:  # the scene's grids and those of its included files
@@ -326,6 +327,22 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
             raise
         raise ours from exc
     return scene  # its film and sample count are checked by render (a --spp may replace a sample count of 0)
+
+
+def _check_film_sides(path: str, defines: dict) -> None:
+    """Refuse a film width or height below 0 as the XML and ``defines`` give it, naming the ``-D`` that set it
+    (review74: ``-D res=-4`` was Mitsuba's "Property "height": value -4 is out of bounds, must be in the range
+    [0, 4294967295]", a range of which 0 is refused too; 0 is said by :func:`check_scene`)."""
+    for prop in ("width", "height"):
+        for v in film_values(path, defines, prop):
+            try:
+                n = int(v)
+            except ValueError:
+                continue  # (Mitsuba names a value that is not an integer)
+            if n < 0:
+                by = [f"-D {k}={x}" for k, x in defines.items() if x.strip() == v.strip()]
+                raise OptionError(f"the film's {prop!r} is {n}{' (' + ', '.join(by) + ')' if by else ''}: an "
+                                  "image needs a positive number of pixels along each side")
 
 
 def _through_link(path: str, vol: str) -> None:
