@@ -433,3 +433,32 @@ def test_cli_out_of_range_values_name_where_they_came_from(tmp_path, capsys):
     rc, _, err = _sweep(["sweep", "demo", "--param", "samples_per_voxel=1,2", "--reference", "samples_per_voxel=100",
                          "-D", "res=8", "-o", out], capsys)
     assert rc == 2 and "sweep: --reference samples_per_voxel=100: 'samples_per_voxel' must lie" in err, err
+
+
+def test_an_image_cut_short_before_its_record_is_set_aside_with_its_sweep(tmp_path, capsys):
+    """``rcq sweep demo --param samples_per_voxel=1,4 --param order=post,pre -D res=8 -o DIR`` cut short while
+    writing samples_per_voxel-4_order-pre (its EXR and PNG written, its record, written last, not: here the
+    record and the tables removed), the folder also holding the user's demo.exr and notes.png; then ``--param
+    order=pre,post --param samples_per_voxel=1`` into it.
+
+    Before: the record-less samples_per_voxel-4_order-pre.exr, .png and its difference stayed beside the new
+    sweep's images (only combinations with records went to earlier/), to be taken for this sweep's. Now they
+    go to earlier/ with the other combination's, the line counts them, and the user's files stay."""
+    out = tmp_path / "sw"
+    rc, _, err = _sweep(["sweep", "demo", "--param", "samples_per_voxel=1,4", "--param", "order=post,pre", "-D",
+                         "res=8", "-D", "spp=1", "-o", str(out), "-q"], capsys)
+    assert rc == 0, err
+    for n in ("results.json", "results.csv", "contact_sheet.png", "samples_per_voxel-4_order-pre.json"):
+        (out / n).unlink()
+    (out / "demo.exr").write_bytes(b"mine")
+    (out / "notes.png").write_bytes(b"mine")
+    rc, said, err = _sweep(["sweep", "demo", "--param", "order=pre,post", "--param", "samples_per_voxel=1", "-D",
+                            "res=8", "-D", "spp=1", "-o", str(out)], capsys)
+    assert rc == 0, err
+    assert "3 image files of renders cut short before their records" in said, said
+    left = sorted(p.name for p in out.iterdir())
+    assert not [n for n in left if "samples_per_voxel-4" in n], left
+    assert "demo.exr" in left and "notes.png" in left
+    earlier = sorted(p.name for p in (out / "earlier").iterdir())
+    assert {"samples_per_voxel-4_order-pre.exr", "samples_per_voxel-4_order-pre.png",
+            "diff_samples_per_voxel-4_order-pre.png", "samples_per_voxel-4_order-post.json"} <= set(earlier), earlier

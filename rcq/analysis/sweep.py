@@ -641,7 +641,7 @@ def _config_id(config: dict) -> tuple:
     return tuple(sorted((str(k), str(v)) for k, v in config.items()))
 
 
-def _tidy(out_dir: str, configs: list[dict], params, reference, progress) -> None:
+def _tidy(out_dir: str, configs: list[dict], params, reference, progress, names_declared=()) -> None:
     """Make the folder this sweep's before it renders (review26). An image stored under the name of the same
     combination with its parameters in another order (``--param`` flags swapped) is renamed, its record
     with it, so that it is kept as any stored image is (its key decides); the images of combinations this
@@ -678,6 +678,16 @@ def _tidy(out_dir: str, configs: list[dict], params, reference, progress) -> Non
     moved = sorted(stem for stem in stored if stem not in wanted)
     # each record moved after its images: a move cut short leaves the record, found and moved on the next run
     files = [m for stem in moved for m in (stem + ".exr", stem + ".png", "diff_" + stem + ".png", stem + ".json")]
+    # an image without its record (a render cut short between its image and its record, the record written last),
+    # named as a combination of known parameters that this sweep has not: left beside this sweep's images before
+    # (review74: samples_per_voxel-4_order-pre.exr and .png, and its difference, stayed after a rerun without it)
+    known = sorted(OPTION_NAMES | {n for n, _ in params} | set(names_declared or ()), key=len, reverse=True)
+    alt = "|".join(re.escape(k) for k in known)
+    combo = re.compile(rf"^(?:{alt})-.*?(?:_(?:{alt})-.*?)*$")
+    orphans = sorted({m for m in names if os.path.splitext(m)[1] in (".exr", ".png") and m not in files
+                      for stem in [os.path.splitext(m)[0].removeprefix("diff_")]
+                      if stem not in wanted and stem not in stored and combo.match(stem)})
+    files += orphans
     if not reference:
         files += ["reference.json", "reference.exr", "reference.png"]
     tables = _read_record(os.path.join(out_dir, "results.json"), need=("params",))
@@ -700,7 +710,9 @@ def _tidy(out_dir: str, configs: list[dict], params, reference, progress) -> Non
         for m in files:
             os.replace(os.path.join(out_dir, m), os.path.join(earlier, m))
         what = f"{len(moved)} image{'s' if len(moved) != 1 else ''} of combinations this sweep has not" \
-            + (f" ({', '.join(moved[:3])}{', ...' if len(moved) > 3 else ''})" if moved else "")
+            + (f" ({', '.join(moved[:3])}{', ...' if len(moved) > 3 else ''})" if moved else "") \
+            + (f", {len(orphans)} image file{'s' if len(orphans) != 1 else ''} of renders cut short before "
+               "their records" if orphans else "")
         progress(f"an earlier sweep's files in {out_dir} ({what}; {len(files)} files in all, with its tables "
                  f"where their parameters differ) moved to {earlier}, not to be taken for this sweep's")
     elif os.path.isdir(os.path.join(out_dir, EARLIER)) and not os.listdir(os.path.join(out_dir, EARLIER)):
@@ -800,7 +812,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         _claim_folder(out_dir, scene_path, fresh, _lock, progress, stems)
         configs = [dict(zip([n for n, _ in params], values, strict=True))
                    for values in itertools.product(*(v for _, v in params))]
-        _tidy(out_dir, configs, params, reference, progress)
+        _tidy(out_dir, configs, params, reference, progress, scene_defaults(scene_path))
     except BaseException as exc:
         if started is not None:
             started.close(exc)
