@@ -682,7 +682,7 @@ def _add_scan_flags(p) -> None:
     g.add_argument("--azimuth", type=float, default=None,
                    help="degrees about the superior axis from anterior towards the patient's left")
     g.add_argument("--elevation", type=float, default=None, help="degrees towards superior, -90 to 90")
-    g.add_argument("--res", type=int, default=None, help="image height and width in pixels (default 384)")
+    g.add_argument("--res", type=_positive, default=None, help="image height and width in pixels (default 384)")
     g.add_argument("--samples-per-voxel", type=float, default=None, help="ray-casting rate f (default 1)")
     g.add_argument("--background", default="0", help="background radiance, one or three numbers (default 0)")
     g.add_argument("--spacing", default=None, help="mm per voxel, one or three numbers (.npy, .vol, raw)")

@@ -462,3 +462,18 @@ def test_an_image_cut_short_before_its_record_is_set_aside_with_its_sweep(tmp_pa
     earlier = sorted(p.name for p in (out / "earlier").iterdir())
     assert {"samples_per_voxel-4_order-pre.exr", "samples_per_voxel-4_order-pre.png",
             "diff_samples_per_voxel-4_order-pre.png", "samples_per_voxel-4_order-post.json"} <= set(earlier), earlier
+
+
+def test_a_scans_res_of_zero_names_the_flag(tmp_path, capsys):
+    """``rcq render scan.nii --res 0 -o x.png``. Before: "'res' and 'spp' must be positive (got 0, 1)" (prepare's
+    arguments, spp never given). Now argparse's "argument --res: must be a positive integer (got '0')", as
+    rcq compare's --res, and --res 16 renders."""
+    import nibabel as nib
+
+    nib.Nifti1Image(np.linspace(0, 100, 512, dtype=np.float32).reshape(8, 8, 8), np.eye(4)).to_filename(
+        tmp_path / "s.nii")
+    rc, _, err = _sweep(["render", str(tmp_path / "s.nii"), "-o", str(tmp_path / "x.png"), "--res", "0"], capsys)
+    assert rc == 2 and "argument --res: must be a positive integer (got '0')" in err, err
+    rc, _, err = _sweep(["render", str(tmp_path / "s.nii"), "-o", str(tmp_path / "x.png"), "--res", "16", "-q"],
+                        capsys)
+    assert rc == 0, err
