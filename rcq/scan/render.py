@@ -106,9 +106,10 @@ def far_from_origin(scan: Scan) -> bool:
 
 
 def check_render_memory(scan: Scan) -> None:
-    """Refuse, naming the scan, a render whose grid the available memory cannot hold (Mitsuba's float32 grid
-    and rcq's copies, :data:`rcq.io.volfile.BYTES_PER_VOXEL`), before its data file is written: the check of
-    the data file on loading would say so only after writing it, naming a temporary file."""
+    """Refuse, naming the scan, a render whose grid the available memory cannot hold (its float32 grid and
+    rcq's lookup, :data:`rcq.io.volfile.BYTES_PER_VOXEL` and ``RENDER_BYTES``), before its data file is
+    written: the check of the data file on loading would say so only after writing it, naming a temporary
+    file."""
     from rcq.errors import SceneError
     from rcq.io import volfile
 

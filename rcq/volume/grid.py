@@ -210,8 +210,9 @@ PRE_BYTES = 24
 
 
 def _check_memory(shape) -> None:
-    """Refuse a grid whose copies (rcq's array and lookup; ``order="pre"``'s RGBA grid is checked when it
-    is made, :func:`check_pre_memory`) would not fit in the available memory, before making them."""
+    """Refuse a grid whose storage (rcq's lookup and block bounds, :data:`GRID_BYTES`, and a first render's
+    ``RENDER_BYTES``; ``order="pre"``'s RGBA grid is checked when it is made, :func:`check_pre_memory`) would not
+    fit in the available memory, before making them."""
     from rcq.io.volfile import RENDER_BYTES, available_memory
 
     voxels = int(np.prod(shape[:3]))
