@@ -136,6 +136,8 @@ def test_no_effect_groups_by_the_other_parameters():
     assert no_effect([("a", ["1"]), ("b", ["x", "y"])], {("1", "x"): "P", ("1", "y"): "Q"}) == {}
     esk = no_effect([("empty_space_skipping", ["true", "false"])], {("true",): "P", ("false",): "P"})
     assert "meant to be the same" in esk["empty_space_skipping"]
+    gaps = no_effect([("skip_gaps", ["1", "4"])], {("1",): "P", ("4",): "P"})
+    assert "meant to be the same" in gaps["skip_gaps"]
 
 
 def test_results_json_names_the_integrator_that_rendered(tmp_path, capsys):

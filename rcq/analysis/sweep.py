@@ -1071,7 +1071,8 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
 
 #: swept options that change a render's time and never its image (their sameness is said as meant)
 TIME_ONLY = {"empty_space_skipping": "it skips empty space exactly: the image is meant to be the same, the time "
-                                     "differs"}
+                                     "differs",
+             "skip_gaps": "the gaps it jumps are empty: the image is meant to be the same, the time differs"}
 
 
 def no_effect(params, digests: dict) -> dict:
@@ -1091,7 +1092,7 @@ def no_effect(params, digests: dict) -> dict:
             why = TIME_ONLY.get(name) or ("it has no effect on this scene's renders (an option the integrator "
                                           "does not use in this mode, or a default the scene does not read "
                                           "where it matters): sweep another")
-            out[name] = f"its {len(values)} values gave the same image, bit for bit{every}: {why}"
+            out[name] = f"its {len(values)} values gave the same image, bit for bit{every}; {why}"
     return out
 
 
