@@ -479,3 +479,10 @@ def test_a_scans_res_of_zero_names_the_flag(tmp_path, capsys):
     rc, _, err = _sweep(["render", str(tmp_path / "s.nii"), "-o", str(tmp_path / "x.png"), "--res", "16", "-q"],
                         capsys)
     assert rc == 0, err
+
+
+def test_bits_says_an_infinite_rate_is_not_finite(capsys):
+    """``rcq bits --epsilon 0.01 --samples-per-voxel inf``. Before: "bits: 'samples_per_voxel' must be > 0 (got
+    inf)", of a value that is > 0. Now "must be a finite number > 0 (got inf)"."""
+    rc, _, err = _sweep(["bits", "--epsilon", "0.01", "--samples-per-voxel", "inf"], capsys)
+    assert rc == 2 and "'samples_per_voxel' must be a finite number > 0 (got inf)" in err, err

@@ -50,7 +50,7 @@ def check(epsilon: float, f: float) -> None:
     if not (_is_number(epsilon) and 0 < epsilon < 1):
         raise OptionError(f"bits: 'epsilon' must lie in (0, 1) (got {epsilon!r})")
     if not (_is_number(f) and math.isfinite(f) and f > 0):
-        raise OptionError(f"bits: 'samples_per_voxel' must be > 0 (got {f!r})")
+        raise OptionError(f"bits: 'samples_per_voxel' must be a finite number > 0 (got {f!r})")
 
 
 def corrected_opacity(alpha: float, f: float) -> float:
