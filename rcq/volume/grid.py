@@ -373,7 +373,7 @@ def _check_outward(scene, shapes) -> None:
 def _homogeneous(shape, med, params) -> tuple[np.ndarray, np.ndarray]:
     """A homogeneous medium as a one-voxel grid over its shape's bounding box: its lookups (clamped)
     give sigma_t everywhere; where it is, is its shape's inside (:mod:`rcq.march.extent`)."""
-    sigma = np.array(params["sigma_t.value.value"], dtype=np.float64).ravel()
+    sigma = _constant_values(params, "sigma_t.value.value", "sigma_t")
     if sigma.size > 1 and np.all(sigma == sigma[0]):  # a grey <rgb name="sigma_t" value="0.8"/>: one value
         sigma = sigma[:1]
     if sigma.size != 1 or not np.isfinite(sigma[0]):
@@ -594,6 +594,35 @@ def _host_values(tensor) -> np.ndarray:
     return np.array(tensor, dtype=np.float32)
 
 
+def _constant_values(params, key: str, name: str) -> np.ndarray:
+    """A medium's constant ``key`` (``sigma_t.value.value``, ``albedo.value.value``) as float64 values. In a
+    spectral variant an ``<rgb>`` is an ``SRGBReflectanceSpectrum`` whose value is the sRGB model's 3
+    coefficients (``src/spectra/srgb.cpp``), not the colour: a grey's (0, 0, c) is its one value srgb(c) at
+    every wavelength (0.6 from (0, 0, 0.204)); another colour's spectrum varies with the wavelength, refused
+    naming what to write (review74: llvm_ad_spectral read <rgb value="0.6"/>'s coefficients as the albedo
+    (0, 0, 0.204): its first, 0, scattered nothing, a black image without a word, and a grey sigma_t 0.7 was
+    refused advising <float value="0.145479"/>, the coefficients' mean, "or an <rgb> of equal values")."""
+    values = np.array(params[key], dtype=np.float64).ravel()
+    variant = mi.variant() or ""
+    obj = params.properties[key][2] if key in getattr(params, "properties", {}) else None
+    if "spectral" not in variant or values.size != 3 or obj is None or \
+            obj.class_name() != "SRGBReflectanceSpectrum":
+        return values
+    c0, c1, c2 = values
+    if c0 != 0 or c1 != 0:
+        lam = np.linspace(360.0, 830.0, 16)  # srgb_model_mean's wavelengths (MI_CIE_MIN to MI_CIE_MAX)
+        v = (c0 * lam + c1) * lam + c2
+        mean = float(np.maximum(0.0, 0.5 * v / np.sqrt(v * v + 1.0) + 0.5).mean())
+        raise SceneError(
+            f"the medium's '{name}' is an <rgb> colour, which the spectral variant {variant!r} makes a spectrum "
+            f"that varies with the wavelength (sRGB-model coefficients {', '.join(f'{v:.6g}' for v in values)}); "
+            f"the ray caster needs one value: give <float name=\"{name}\" value=\"...\"/> (this spectrum's mean is "
+            f"{mean:.6g}), or render in an RGB variant (llvm_ad_rgb)")
+    if np.isinf(c2):
+        return np.array([1.0 if c2 > 0 else 0.0])
+    return np.array([max(0.0, 0.5 * c2 / np.sqrt(c2 * c2 + 1.0) + 0.5)])  # srgb_model_eval (srgb.h)
+
+
 def _spectral_grey(values: np.ndarray, name: str) -> np.ndarray | None:
     """A gridvolume's data in a spectral variant, where Mitsuba upsampled its 3 channels into spectra at loading
     (``src/volumes/grid.cpp``: 4 channels, the sRGB model's 3 coefficients of rgb / max(2 max(rgb), 1e-8) and
@@ -717,7 +746,7 @@ def _albedo(params, default):
                             grey)
     if "albedo.value.value" not in params:
         return default, None, None
-    values = np.array(params["albedo.value.value"], dtype=np.float64).ravel()
+    values = _constant_values(params, "albedo.value.value", "albedo")
     if not np.all(np.isfinite(values)):  # as the scale: NaN would make every scattering pixel NaN
         raise SceneError(f"the medium's 'albedo' must be finite (got {', '.join(f'{v:g}' for v in values)})")
     return (*_constant_albedo(values), None)
