@@ -72,20 +72,20 @@ def test_truncated_and_lying_vol_files(tmp_path, capsys):
 
 def test_absurd_grid_is_refused_before_allocating(tmp_path):
     # A header claiming 4096^3 (a 256 GiB float grid): refused from the
-    # header alone, with the estimate, before any byte of it is read.
+    # header alone, with the estimate, before any byte of it is read (review74: 8.5 bytes per voxel, 544 GiB).
     path = tmp_path / "huge.vol"
     path.write_bytes(HEADER.pack(b"VOL", 3, 1, 4096, 4096, 4096, 1, 0, 0, 0, 1, 1, 1))
-    with pytest.raises(SceneError, match=r"4096x4096x4096x1 grid needs about 1024\.0 GiB.*refusing before allocating"):
+    with pytest.raises(SceneError, match=r"4096x4096x4096x1 grid needs about 544\.0 GiB.*refusing before allocating"):
         check_vol(str(path), memory=24 * 2**30)
 
 
 def test_zero_and_negative_image_size(capsys):
     err = _cli_error(capsys, scene_path("absorb.xml"), "-o", "/tmp/never.exr", "-D", "res=0")
     assert "image size must be positive (got 0x0;" in err
-    # Mitsuba's own error for a negative size (this once looped forever in
-    # rcq's error reporting, on an exception chained to itself).
+    # a negative size (Mitsuba's own error once looped forever in rcq's error reporting, on an exception
+    # chained to itself; review74: refused before Mitsuba, naming the -D, for Mitsuba's "[0, 4294967295]")
     err = _cli_error(capsys, scene_path("absorb.xml"), "-o", "/tmp/never.exr", "-D", "res=-3")
-    assert "value -3 is out of bounds" in err
+    assert "the film's 'width' is -3 (-D res=-3): an image needs a positive number of pixels" in err, err
 
 
 def test_unknown_raycast_option_in_xml(tmp_path, capsys):

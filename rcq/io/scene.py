@@ -311,6 +311,7 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     path = os.fsdecode(os.fspath(path))  # a pathlib.Path from Python (mi.load_file takes a str only)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     check_defines(path, defines)
+    _check_film_sides(path, defines)
     vols = volume_files(path, defines)
     vols += [f for f in scene_files(path, defines) if f.endswith(".vol") and f not in vols and os.path.isfile(f)]
     for vol in vols:  # the scene's grids and those of its included files
@@ -346,6 +347,22 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
             raise
         raise ours from exc
     return scene  # its film and sample count are checked by render (a --spp may replace a sample count of 0)
+
+
+def _check_film_sides(path: str, defines: dict) -> None:
+    """Refuse a film width or height below 0 as the XML and ``defines`` give it, naming the ``-D`` that set it
+    (review74: ``-D res=-4`` was Mitsuba's "Property "height": value -4 is out of bounds, must be in the range
+    [0, 4294967295]", a range of which 0 is refused too; 0 is said by :func:`check_scene`)."""
+    for prop in ("width", "height"):
+        for v in film_values(path, defines, prop):
+            try:
+                n = int(v)
+            except ValueError:
+                continue  # (Mitsuba names a value that is not an integer)
+            if n < 0:
+                by = [f"-D {k}={x}" for k, x in defines.items() if x.strip() == v.strip()]
+                raise OptionError(f"the film's {prop!r} is {n}{' (' + ', '.join(by) + ')' if by else ''}: an "
+                                  "image needs a positive number of pixels along each side")
 
 
 def _through_link(path: str, vol: str) -> None:
@@ -646,6 +663,34 @@ def integrator_name(integrator) -> str:
     text = str(integrator).split("[", 1)[0].strip()
     known = {"VolumetricSimplePathIntegrator": "volpath", "VolumetricPathIntegrator": "volpath",
              "VolumetricMISPathIntegrator": "volpathmis", "PathIntegrator": "path", "DirectIntegrator": "direct",
-             "AOVIntegrator": "aov", "PRBIntegrator": "prb", "DepthIntegrator": "depth"}
+             "AOVIntegrator": "aov", "PRBIntegrator": "prb", "DepthIntegrator": "depth",
+             "RaycastIntegrator": "raycast", "ExactAbsorptionIntegrator": "rcq_exact"}
     name = known.get(text) or known.get(integrator.class_name())
     return name or text or integrator.class_name()
+
+
+def integrator_only_defaults(path: str) -> list[str]:
+    """The scene's ``<default>`` names whose ``$name`` is read only inside its ``<integrator>`` (as a property
+    of it, not its ``type``): what an integrator put in the scene's place (``--integrator raycast``) does not
+    read, so that swept they change nothing (review74: ``--param max_depth=2,-1`` on scatter.xml rendered two
+    identical raycast images without a word). A name used in an included XML counts as used elsewhere."""
+    import re
+
+    root = _root(path)
+    declared = [d.get("name") for d in root.iter("default")]
+    inside, outside = set(), set()
+    integrators = [el for el in root if el.tag == "integrator"]
+    within = {id(el) for i in integrators for el in i.iter()}
+    for el in root.iter():
+        names = set()
+        for attr, text in el.attrib.items():
+            if el.tag == "integrator" and attr == "type":
+                outside |= set(re.findall(r"\$(\w+)", text))  # it chooses the integrator: used either way
+            else:
+                names |= set(re.findall(r"\$(\w+)", text))
+        (inside if id(el) in within else outside).update(names)
+    for f in scene_files(path, {}):
+        if f.lower().endswith(".xml") and os.path.isfile(f):
+            with open(f, encoding="utf-8", errors="replace") as fh:
+                outside |= set(re.findall(r"\$(\w+)", fh.read()))
+    return [n for n in declared if n in inside and n not in outside]
