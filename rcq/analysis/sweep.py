@@ -814,7 +814,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         _claim_folder(out_dir, scene_path, fresh, _lock, progress, stems)
         configs = [dict(zip([n for n, _ in params], values, strict=True))
                    for values in itertools.product(*(v for _, v in params))]
-        _tidy(out_dir, configs, params, reference, progress, scene_defaults(scene_path))
+        _tidy(out_dir, configs, params, reference, progress, scene_parameters(scene_path))
     except BaseException as exc:
         if started is not None:
             started.close(exc)
