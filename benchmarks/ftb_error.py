@@ -14,8 +14,9 @@ import sys
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from common import variant_from_argv  # noqa: E402
 
-mi.set_variant("llvm_ad_rgb")
+mi.set_variant(variant_from_argv())
 from rcq.optics.composite.floating import FrontToBack, ftb_step  # noqa: E402 (needs the variant)
 from rcq.optics.opacity import neg_log1m  # noqa: E402
 

@@ -17,10 +17,12 @@ import os
 import subprocess
 import sys
 
+from common import add_variant
+
 CHILD = r"""
 import json, sys, time
 import mitsuba as mi
-mi.set_variant("llvm_ad_rgb")
+mi.set_variant({variant!r})
 import drjit as dr, numpy as np
 from rcq.optics.transfer import LinearTF
 from rcq.volume.preintegrate import build_table
@@ -58,18 +60,20 @@ def main() -> None:
     ap.add_argument("--sizes", nargs="+", type=int, default=[512, 2048])
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--errors", action="store_true")
+    add_variant(ap)
     a = ap.parse_args()
     cases = [("plain", 1.0), ("steep", 2.0), ("plain", 6.25e4)]
     for tf, lam in cases:
         if a.errors:
             for tree in a.trees:
                 print(json.dumps({"tree": tree, "tf": tf, "lam": lam, "n": 32,
-                                  **run(tree, tf=tf, n=32, lam=lam, errors=True)}), flush=True)
+                                  **run(tree, tf=tf, n=32, lam=lam, errors=True, variant=a.variant)}), flush=True)
         for n in a.sizes:
             for r in range(a.rounds):
                 for tree in a.trees:
                     print(json.dumps({"tree": tree, "round": r, "tf": tf, "lam": lam, "n": n,
-                                      **run(tree, tf=tf, n=n, lam=lam, errors=False)}), flush=True)
+                                      **run(tree, tf=tf, n=n, lam=lam, errors=False,
+                                            variant=a.variant)}), flush=True)
 
 
 if __name__ == "__main__":

@@ -549,5 +549,7 @@ def test_rgb_constants_of_a_medium_in_a_spectral_variant():
     np.testing.assert_allclose(np.array(out["rgb"]), np.array(out["float"]), rtol=0, atol=1e-6)
     assert out["albedo_float"].startswith("OptionError") and "is spectral" in out["albedo_float"]
     assert out["albedo_rgb"] == out["albedo_float"], out["albedo_rgb"]
-    assert out["coloured"].startswith("SceneError") and "<rgb> colour" in out["coloured"], out["coloured"]
+    # (the wording of review76's constant_values, merged with this review: the spectrum's range and mean)
+    assert out["coloured"].startswith("SceneError") and "spectral variant" in out["coloured"] \
+        and '<float name="sigma_t"' in out["coloured"], out["coloured"]
     assert "'llvm_ad_spectral'" in out["coloured"] and '<float name="sigma_t"' in out["coloured"]

@@ -517,8 +517,7 @@ def test_a_constant_rgb_or_spectrum_is_read_by_its_values_in_a_spectral_variant(
     "albedo outside [0, 1] (-8192 to 0)" this review's albedo warning first gave it. An albedo that varies with
     wavelength (an irregular <spectrum>, read before as absorption alone; a coloured <rgb>) is refused as single
     scattering in a spectral variant. A grey 3-channel sigma_t
-    grid, refused as "4 channels ... these differ", is refused as the RGB grid it is, saying to write one
-    channel (rcq reads one-channel grids there)."""
+    grid, refused as "4 channels ... these differ", renders as its one-channel field (review74)."""
     import mitsuba as mi
 
     import rcq
@@ -572,11 +571,12 @@ def test_a_constant_rgb_or_spectrum_is_read_by_its_values_in_a_spectral_variant(
             with pytest.raises(Exception) as e:
                 render({"type": "homogeneous", "sigma_t": 0.5, "albedo": alb})
             assert "is spectral: single scattering works in RGB" in _chain(e.value), _chain(e.value)
-        # a grey RGB sigma_t grid (3 equal channels): before, "has 4 channels ... these differ"
-        with pytest.raises(Exception) as e:
-            render({"type": "heterogeneous", "albedo": 0.0, "sigma_t": {
-                "type": "gridvolume", "grid": mi.VolumeGrid(np.full((2, 2, 2, 3), 0.7, np.float32))}})
-        said = _chain(e.value)
-        assert "is an RGB grid (its channels are equal: a grey field)" in said and "one channel" in said, said
+        # a grey RGB sigma_t grid (3 equal channels): before, "has 4 channels ... these differ"; now (review74's
+        # _spectral_grey, merged after this review) it renders as its one-channel field does
+        grey_rgb = render({"type": "heterogeneous", "albedo": 0.0, "sigma_t": {
+            "type": "gridvolume", "grid": mi.VolumeGrid(np.full((2, 2, 2, 3), 0.7, np.float32))}})
+        one = render({"type": "heterogeneous", "albedo": 0.0, "sigma_t": {
+            "type": "gridvolume", "grid": mi.VolumeGrid(np.full((2, 2, 2, 1), 0.7, np.float32))}})
+        np.testing.assert_allclose(grey_rgb, one, rtol=0, atol=1e-6)
     finally:
         rcq.set_variant("llvm_ad_rgb")

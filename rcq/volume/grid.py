@@ -685,6 +685,8 @@ def _spectral_grey(values: np.ndarray, name: str) -> np.ndarray | None:
             "a spectrum per voxel (4 channels: the sRGB model's coefficients and a scale), a colour that varies "
             f"with the wavelength, and the ray caster needs one value per voxel. {one}")
     c = coeff[..., 2]
+    if not np.any(scale):  # every voxel 0 (its scale 0): Mitsuba's product is 0 everywhere, the field's too
+        return np.zeros(scale.shape + (1,), np.float32)
     off = int(np.count_nonzero(np.abs(c) > SPECTRAL_GREY_COEFF))
     if off:
         raise SceneError(
