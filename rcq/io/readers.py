@@ -229,14 +229,29 @@ class Scan:
         return float(np.min(self.data)), float(np.max(self.data))
 
 
+def _one_volume_hint(source: str, fmt: str, ndim: int) -> str:
+    """How to extract one 3D volume of the scan ``source`` (``ndim`` dimensions as ITK reads it): nibabel's
+    ``img.slicer`` with one index per axis beyond the third of the file as nibabel reads it (its axes of size 1
+    too: ``[..., 0]`` of an (x, y, z, 1, 3) file is (x, y, z, 1), still 4D), or ITK's slicing for other formats."""
+    if fmt.startswith(("nii", "hdr", "img")):
+        try:
+            import nibabel as nib
+
+            ndim = len(nib.load(source).shape)
+        except Exception:  # noqa: BLE001 (nibabel cannot read its header: ITK's count stands)
+            pass
+        return f"nibabel's img.slicer[..., {', '.join(['0'] * max(ndim - 3, 1))}]"
+    return (f"SimpleITK: sitk.WriteImage(sitk.ReadImage(path)[:, :, :, {', '.join(['0'] * max(ndim - 3, 1))}], "
+            f"'one.{fmt}')")
+
+
 def _volume_index(source: str, count: int, volume, shape, fmt: str = "nii") -> int:
     """The volume of a 4D scan (``count`` volumes of ``shape``) that ``volume`` picks: refused where none is
     given (of several) or it is out of range."""
     if volume is None:
         if count == 1:
             return 0
-        how = "nibabel's img.slicer[..., 0]" if fmt.startswith(("nii", "hdr")) else \
-            f"SimpleITK: sitk.WriteImage(sitk.ReadImage(path)[:, :, :, 0], 'one.{fmt}')"
+        how = _one_volume_hint(source, fmt, 4)
         raise SceneError(f"scan {source!r} is 4D ({count} volumes of {tuple(shape)}: a time series, or the "
                          f"directions of a diffusion scan); rcq renders one 3D volume: pick one with --volume K, "
                          f"K from 0 to {count - 1} (Python: read_scan(path, volume=K)), or extract one (e.g. "
@@ -285,11 +300,12 @@ def _from_sitk(img, source: str, fmt: str, volume=None) -> Scan:
         # its axes of one voxel beyond the third dropped (ITK's Extract, the geometry kept), the one left picked
         # by 'volume' as a 4D scan's
         size = img.GetSize()
+        how = _one_volume_hint(source, fmt, len(size))
         img = sitk.Extract(img, [n if a < 3 or n > 1 else 0 for a, n in enumerate(size)], [0] * len(size))
         if img.GetDimension() > 4:
             raise SceneError(f"scan {source!r} is {len(size)}D (sizes {tuple(size)}): rcq renders one 3D volume, "
                              "and 'volume' (--volume) picks along one axis beyond the third; extract one volume "
-                             "first (e.g. nibabel's img.slicer[..., 0, 0])")
+                             f"first (e.g. {how})")
     if img.GetDimension() == 4:
         size = img.GetSize()
         img = img[:, :, :, _volume_index(source, size[3], volume, size[:3], fmt)]
@@ -835,6 +851,16 @@ def _unreadable(path: str, said: str, full: str = "") -> str:
                 "them) are not independent (determinant 0: two axes along one line, or an axis of length 0), so "
                 "its voxels have no volume; correct the header's directions (NRRD: 'space directions'; "
                 "MetaImage: 'TransformMatrix', row by row the directions of the x, y and z axes)")
+    if "maximum supported IO dimension" in said:  # ITK reads up to 5 axes; NIfTI holds 7
+        fmt = next((e for e in SITK_EXTENSIONS if path.lower().endswith(e)), ".nii").lstrip(".")
+        try:
+            import nibabel as nib
+
+            shape = f" (sizes {tuple(int(n) for n in nib.load(path).shape)})"
+        except Exception:  # noqa: BLE001
+            shape = ""
+        return (f"scan {path!r} could not be read: it has more than 5 dimensions{shape}, and ITK reads at most 5; "
+                f"rcq renders one 3D volume: extract one first (e.g. {_one_volume_hint(path, fmt, 6)})")
     if "spacing" in said.lower():  # ITK's "Refusing to change spacing from [1, 1, 1] to [0.7, 0.7, 0]"
         return (f"scan {path!r} could not be read: its header's voxel spacing is not positive (ITK: {said}); a "
                 "spacing of 0 (or a header field left empty) gives the voxels no size: correct the header's "
