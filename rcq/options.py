@@ -279,6 +279,16 @@ def coerce(opt: Option, value):
             return bool(value)
         if isinstance(value, str) and value.lower() in ("true", "false"):
             return value.lower() == "true"
+        if isinstance(value, (int, float, np.integer, np.floating)):
+            # Mitsuba's own plugins refuse a number for a boolean property (Properties' get<bool>: "The property
+            # 'hide_emitters' has the wrong type (expected boolean, got integer)"): <integer name="jitter"
+            # value="1"/> is refused here too, saying what to write. (mi.traverse's params['jitter'] = 1 is
+            # taken: Python's 1 is True there, as a Mitsuba Bool parameter takes it.)
+            kind = "the integer" if isinstance(value, (int, np.integer)) else "the number"
+            raise OptionError(f"raycast: '{name}' must be true or false, a <boolean>: <boolean name=\"{name}\" "
+                              f"value=\"{'true' if value else 'false'}\"/> in XML (Python: True or False); got "
+                              f"{kind} {value!r} (Mitsuba's own plugins refuse an <integer> for a boolean property "
+                              "too: \"expected boolean, got integer\")")
         raise _fail(name, "true or false", value)
     if opt.type == "rgb":
         if hasattr(value, "is_uniform") and hasattr(value, "wavelengths"):  # an XML <spectrum> (mi.Properties')
