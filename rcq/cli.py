@@ -554,6 +554,11 @@ def cmd_render(args) -> int:
 
     for line in scene_warnings(scene, integrator):
         _warn(line)
+    if getattr(integrator, "renderer", None) is None:  # volpath and the others (raycast says it itself)
+        from rcq.march.extent import unnested_interior_message, unnested_interiors
+
+        for sh, outer in unnested_interiors(scene):
+            _warn(f"{integrator_name(integrator)}: " + unnested_interior_message(sh, outer))
     t0 = time.perf_counter()
     img = render(scene, integrator=integrator, spp=args.spp, sensor=index)
     seconds = time.perf_counter() - t0

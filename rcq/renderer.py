@@ -59,6 +59,8 @@ from rcq.march.extent import (
     transition_table,
     unenclosed_exterior_message,
     unenclosed_exteriors,
+    unnested_interior_message,
+    unnested_interiors,
 )
 from rcq.march.lights import MANY_VIEWS, scene_lights, view_direction
 from rcq.march.march import MarchPlan, march, march_volumes
@@ -617,6 +619,8 @@ class VolumeRenderer:
                 warn_undrawn_shapes(scene, "raycast", stacklevel=4)
                 for sh, m in unenclosed_exteriors(scene, [g.medium for g in grids if g.medium is not None]):
                     warnings.warn("raycast: " + unenclosed_exterior_message(sh, m), stacklevel=4)
+                for sh, outer in unnested_interiors(scene):  # a sphere of smoke in a cube of fog, no exterior
+                    warnings.warn("raycast: " + unnested_interior_message(sh, outer), stacklevel=4)
         for g in self._grids:
             if g.data_format != self.options.data_format:
                 g.store(self.options.data_format)

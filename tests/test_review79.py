@@ -75,3 +75,94 @@ def test_a_boolean_given_as_an_integer_is_refused_as_mitsuba_refuses_it_saying_t
         params["jitter"] = 1
         params.update()
         assert off.renderer.options.jitter is True
+
+
+def _nested_xml(tmp_path, exterior: str = "", integrator: str = "raycast") -> str:
+    """A cube [-1, 1]^3 of fog (sigma_t 1) holding a sphere of smoke (radius 0.5, sigma_t 2), absorption only,
+    under a unit sky, seen along -z by a narrow orthographic camera (4 x 4 pixels within 0.05 of the axis)."""
+    from rcq.io.volfile import write_vol
+
+    write_vol(str(tmp_path / "fog.vol"), np.ones((2, 2, 2, 1), np.float32))
+    write_vol(str(tmp_path / "smoke.vol"), np.full((2, 2, 2, 1), 2.0, np.float32))
+
+    def medium(mid, s):
+        return (f'<medium type="heterogeneous" id="{mid}"><float name="albedo" value="0"/>'
+                f'<volume type="gridvolume" name="sigma_t"><string name="filename" value="{tmp_path}/{mid}.vol"/>'
+                f'<boolean name="accel" value="false"/><transform name="to_world"><scale value="{2 * s}"/>'
+                f'<translate value="{-s}, {-s}, {-s}"/></transform></volume></medium>')
+
+    path = tmp_path / "nested.xml"
+    path.write_text(f'''<scene version="3.0.0"><integrator type="{integrator}"/>
+<sensor type="orthographic"><transform name="to_world"><scale x="0.05" y="0.05"/>
+<lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+<sampler type="independent"><integer name="sample_count" value="1"/></sampler>
+<film type="hdrfilm"><integer name="width" value="4"/><integer name="height" value="4"/><rfilter type="box"/></film>
+</sensor><emitter type="constant"><rgb name="radiance" value="1"/></emitter>
+{medium("fog", 1)}{medium("smoke", 0.5)}
+<shape type="cube" id="box"><bsdf type="null"/><ref id="fog" name="interior"/></shape>
+<shape type="sphere" id="ball"><float name="radius" value="0.5"/><bsdf type="null"/><ref id="smoke" name="interior"/>
+{exterior}</shape></scene>''')
+    return str(path)
+
+
+def test_a_medium_nested_in_another_without_an_exterior_is_warned_and_the_suggested_ref_fixes_it(tmp_path):
+    """A user puts a sphere of smoke (sigma_t 2, radius 0.5) inside a cube of fog (sigma_t 1, [-1, 1]^3) and
+    gives the sphere only its ``interior``. Mitsuba's volpath takes, at every surface, the surface's target
+    medium (``si.target_medium(ray.d)``: the exterior when leaving), so a ray leaving the sphere is in no
+    medium until the cube's face; raycast follows the same rule. Down the axis the ray sees fog 0.5, smoke 1,
+    then nothing: T = exp(-(0.5 + 2)) = exp(-2.5) = 0.0821, where the fog the user meant gives
+    exp(-(0.5 + 2 + 0.5)) = exp(-3) = 0.0498. Before: no word, T 0.0825 (the pixels are within 0.05 of the
+    axis: the chord is over 0.997). Now raycast warns, naming both shapes and the
+    ``<ref id="fog" name="exterior"/>`` to add; added as written, there is no warning and T = exp(-3) (0.0500).
+    (The cube's own exterior, a shape with no interior, and the bundled scenes get no such warning.)"""
+    import warnings
+
+    import mitsuba as mi
+
+    import rcq.plugins  # noqa: F401  (registers raycast)
+
+    def render(path):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            img = np.array(mi.render(mi.load_file(path)))
+        said = [str(w.message) for w in caught if "lies inside shape" in str(w.message)]
+        return float(img[..., :3].mean()), said
+
+    t, said = render(_nested_xml(tmp_path))
+    assert abs(t - np.exp(-2.5)) < 0.02 * np.exp(-2.5), t
+    assert len(said) == 1, said
+    assert ("shape 'ball' (interior medium 'smoke') lies inside shape 'box', whose interior medium is 'fog', and "
+            "names no exterior") in said[0] and "si.target_medium" in said[0], said[0]
+    ref = re.search(r'add (<ref id="fog" name="exterior"/>) to shape \'ball\'', said[0])
+    assert ref, said[0]
+    t, said = render(_nested_xml(tmp_path, ref.group(1)))
+    assert not said and abs(t - np.exp(-3.0)) < 0.02 * np.exp(-3.0), (t, said)
+    # an exterior that names another medium is no nesting either
+    t, said = render(_nested_xml(tmp_path, '<ref id="smoke" name="exterior"/>'))
+    assert len(said) == 1 and "names the medium 'smoke' as its exterior" in said[0], said
+
+
+def test_volpath_rendered_by_rcq_render_gets_the_same_warning(tmp_path, capsys):
+    """``rcq render nested.xml`` with the scene's own volpath: the warning of the raycast test above, on
+    stderr, said by volpath, and none once the sphere names the fog as its exterior."""
+    from rcq import cli
+
+    for exterior, n in (("", 1), ('<ref id="fog" name="exterior"/>', 0)):
+        path = _nested_xml(tmp_path, exterior, integrator="volpath")
+        assert cli.main(["render", path, "-o", str(tmp_path / "v.exr"), "--spp", "1"]) == 0
+        err = [ln for ln in capsys.readouterr().err.splitlines() if "lies inside shape" in ln]
+        assert len(err) == n, err
+        if n:
+            assert err[0].startswith("rcq: warning: volpath: shape 'ball'") and \
+                '<ref id="fog" name="exterior"/>' in err[0], err
+
+
+@pytest.mark.parametrize("name", ["absorb.xml", "demo.xml", "fog.xml", "iso.xml", "layers.xml", "scatter.xml",
+                                  "selfocc.xml"])
+def test_the_bundled_scenes_have_no_unnested_medium(name):
+    """The check finds nothing to say on the project's own scenes (one medium each, or media side by side)."""
+    from rcq.io.scene import load_scene_with
+    from rcq.march.extent import unnested_interiors
+    from tests.conftest import scene_path
+
+    assert unnested_interiors(load_scene_with(scene_path(name), {"res": "8"})) == []

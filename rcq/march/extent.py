@@ -369,3 +369,56 @@ def unenclosed_exterior_message(shape, medium) -> str:
             "medium's default; a homogeneous medium is unbounded), while raycast integrates on to the medium's "
             f"box and shows the environment beyond it; remove <ref id=\"{mid}\" name=\"exterior\"/> from the "
             f"shape if the medium is inside it only, or enclose it in a shape whose interior is {mid!r}")
+
+
+def unnested_interiors(scene) -> list:
+    """``[(shape, outer), ...]``: the shapes with an interior medium that lie inside another shape with an
+    interior medium (``outer``, the innermost such one: its box holds the shape's box, and the shape's box
+    centre is inside it) and do not name ``outer``'s medium as their ``exterior``. volpath's medium after a
+    surface is the surface's target medium (Mitsuba 3.9.1, ``src/integrators/volpath.cpp``:
+    ``medium = si.target_medium(ray.d)``: the interior entering, the exterior leaving), so a ray leaving
+    ``shape`` is in its exterior (none, or another medium), not in ``outer``'s medium, until it meets another
+    surface; raycast follows the same rule (:func:`media_pieces`): both lose ``outer``'s medium there."""
+    shapes = [sh for sh in scene.shapes() if sh.is_medium_transition() and sh.interior_medium() is not None]
+
+    def box(sh):
+        b = sh.bbox()
+        return np.array(b.min, np.float64), np.array(b.max, np.float64)
+
+    out = []
+    for sh in shapes:
+        lo, hi = box(sh)
+        c = 0.5 * (lo + hi)
+        around = []
+        for o in shapes:
+            if o is sh:
+                continue
+            olo, ohi = box(o)
+            if np.all(olo <= lo) and np.all(ohi >= hi) and not (np.all(olo == lo) and np.all(ohi == hi)) \
+                    and point_inside_shape(scene, o, c):
+                around.append((float(np.prod(ohi - olo)), o))
+        if not around:
+            continue
+        outer = min(around, key=lambda t: t[0])[1]
+        ext = sh.exterior_medium()
+        if ext is None or ext.ptr != outer.interior_medium().ptr:
+            out.append((sh, outer))
+    return out
+
+
+def unnested_interior_message(shape, outer) -> str:
+    """The warning for a shape of :func:`unnested_interiors`."""
+    sid, oid = shape.id() or "(no id)", outer.id() or "(no id)"
+    inner, ext, med = shape.interior_medium(), shape.exterior_medium(), outer.interior_medium()
+    iid, mid = inner.id() or "(no id)", med.id()
+    eid = None if ext is None else ext.id() or "(no id)"
+    now = ("names no exterior: a ray leaving it is in no medium" if ext is None else
+           f"names the medium {eid!r} as its exterior: a ray leaving it is in {eid!r}")
+    add = (f'add <ref id="{mid}" name="exterior"/> to shape {sid!r} (Python: "exterior": {{"type": "ref", '
+           f'"id": "{mid}"}}; the medium declared at the scene\'s top level with that id, the interiors refs to '
+           "it too)" if mid else f"give the medium of shape {oid!r} an id and name it as shape {sid!r}'s exterior")
+    return (f"shape {sid!r} (interior medium {iid!r}) lies inside shape {oid!r}, whose interior medium is "
+            f"{mid or '(no id)'!r}, and {now} until the ray meets {oid!r}'s surface (Mitsuba's volpath takes "
+            "the medium of the last surface crossed, its exterior when leaving: si.target_medium; raycast does "
+            f"the same): rays through {sid!r} see none of {mid or '(no id)'!r} beyond it; if {sid!r} is nested "
+            f"in that medium, {add}")
