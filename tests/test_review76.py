@@ -518,7 +518,8 @@ def test_a_constant_rgb_or_spectrum_is_read_by_its_values_in_a_spectral_variant(
     wavelength (an irregular <spectrum>, read before as absorption alone; a coloured <rgb>) is refused as single
     scattering in a spectral variant. A grey 3-channel sigma_t
     grid, refused as "4 channels ... these differ", is refused as the RGB grid it is, saying to write one
-    channel (rcq reads one-channel grids there)."""
+    channel (rcq reads one-channel grids there); since review79 a grey one renders as its one channel, and a
+    coloured one is refused."""
     import mitsuba as mi
 
     import rcq
@@ -572,11 +573,18 @@ def test_a_constant_rgb_or_spectrum_is_read_by_its_values_in_a_spectral_variant(
             with pytest.raises(Exception) as e:
                 render({"type": "homogeneous", "sigma_t": 0.5, "albedo": alb})
             assert "is spectral: single scattering works in RGB" in _chain(e.value), _chain(e.value)
-        # a grey RGB sigma_t grid (3 equal channels): before, "has 4 channels ... these differ"
+        # a grey RGB sigma_t grid (3 equal channels): before, "has 4 channels ... these differ"; then refused as
+        # an RGB grid; since review79 read as its one channel (Mitsuba's lerp(model) x lerp(scale) of a grey
+        # grid is lerp(scale / 2)): the image of the one-channel grid, bit for bit (tests/test_review79.py)
+        def grid(c):
+            return {"type": "heterogeneous", "albedo": 0.0, "sigma_t": {
+                "type": "gridvolume", "grid": mi.VolumeGrid(np.full((2, 2, 2, c), 0.7, np.float32))}}
+
+        assert np.array_equal(render(grid(3)), render(grid(1)))
         with pytest.raises(Exception) as e:
             render({"type": "heterogeneous", "albedo": 0.0, "sigma_t": {
-                "type": "gridvolume", "grid": mi.VolumeGrid(np.full((2, 2, 2, 3), 0.7, np.float32))}})
+                "type": "gridvolume", "grid": mi.VolumeGrid(np.full((2, 2, 2, 3), (0.7, 0.7, 0.3), np.float32))}})
         said = _chain(e.value)
-        assert "is an RGB grid (its channels are equal: a grey field)" in said and "one channel" in said, said
+        assert "is an RGB grid whose channels differ" in said and "one channel" in said, said
     finally:
         rcq.set_variant("llvm_ad_rgb")

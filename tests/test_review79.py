@@ -166,3 +166,80 @@ def test_the_bundled_scenes_have_no_unnested_medium(name):
     from tests.conftest import scene_path
 
     assert unnested_interiors(load_scene_with(scene_path(name), {"res": "8"})) == []
+
+
+def _spectral_grid_scene(tmp_path, data_zyxc, name):
+    import mitsuba as mi
+
+    from rcq.io.volfile import write_vol
+    from tests.conftest import grid_scene
+
+    write_vol(str(tmp_path / name), data_zyxc)
+    d = grid_scene(np.zeros((2, 2, 2), np.float32), env=1.0, res=(8, 8), scale=1.5,
+                   integrator={"type": "raycast", "termination": 0.0})
+    vol = d["cube"]["interior"]["sigma_t"]
+    d["cube"]["interior"]["sigma_t"] = {"type": "gridvolume", "filename": str(tmp_path / name),
+                                        "to_world": vol["to_world"], "accel": False}
+    return mi.load_dict(d)
+
+
+@pytest.mark.skipif("llvm_ad_spectral" not in __import__("mitsuba").variants(), reason="no llvm_ad_spectral")
+def test_a_grey_rgb_extinction_grid_renders_in_a_spectral_variant(tmp_path):
+    """A user in ``llvm_ad_spectral`` renders a gridvolume written as RGB with three equal channels (a grey
+    field, 0.05 + a Gaussian blob on 6 x 7 x 8 voxels, every voxel > 0). volpath renders it; before, raycast
+    refused it ("the 'sigma_t' grid is an RGB grid ... rcq reads one-channel grids there"). Mitsuba holds such
+    a grid as sigmoid coefficients and a scale (2 x the value) per voxel and evaluates lerp(model) x
+    lerp(scale) (src/volumes/grid.cpp); for a grey voxel the model is the constant 0.5 (coefficients 0, 0 and 0
+    or -5.96e-8), so the field is lerp(scale / 2): the one channel rcq now reads. Checked two ways: Mitsuba's
+    own gridvolume.eval of the RGB file at 200 random points equals trilinear interpolation of the values within
+    1e-6 relative (the twin: NumPy, voxel centres at (i + 0.5) / n), and raycast's image of the RGB file equals
+    its image of the one-channel file (max difference 0). A grey grid with a voxel of 0 stays refused, saying
+    why (Mitsuba's v/4 halfway to a 0 voxel, where one channel gives v/2)."""
+    import mitsuba as mi
+
+    import rcq
+
+    z, y, x = np.meshgrid(*(np.linspace(-1, 1, n) for n in (6, 7, 8)), indexing="ij")
+    grey = (0.05 + 2.0 * np.exp(-3 * (x ** 2 + y ** 2 + z ** 2))).astype(np.float32)
+    try:
+        rcq.set_variant("llvm_ad_spectral")
+        rgb = _spectral_grid_scene(tmp_path, np.repeat(grey[..., None], 3, axis=3), "rgb.vol")
+        one = _spectral_grid_scene(tmp_path, grey[..., None], "one.vol")
+        # Mitsuba's evaluation of the RGB grid, against trilinear interpolation of the grey values
+        vol = mi.load_dict({"type": "gridvolume", "filename": str(tmp_path / "rgb.vol"), "accel": False})
+        rng = np.random.default_rng(1)
+        p = rng.uniform(0.1, 0.9, (200, 3))  # local (x, y, z) in [0, 1]^3, clear of the clamped border half-voxel
+        it = mi.Interaction3f()
+        it.p = mi.Point3f(*(p[:, k].astype(np.float32) for k in range(3)))
+        it.wavelengths = mi.Spectrum(*(np.full(200, w, np.float32) for w in (400, 500, 600, 700)))
+        got = np.array(vol.eval(it))  # (4 wavelengths, 200)
+
+        def lerp(q):
+            idx = q * np.array([8, 7, 6]) - 0.5  # x, y, z voxel coordinates
+            i0 = np.clip(np.floor(idx).astype(int), 0, [6, 5, 4])
+            w = idx - i0
+            out = 0.0
+            for dz in (0, 1):
+                for dy in (0, 1):
+                    for dx in (0, 1):
+                        wt = (w[0] if dx else 1 - w[0]) * (w[1] if dy else 1 - w[1]) * (w[2] if dz else 1 - w[2])
+                        out = out + wt * float(grey[i0[2] + dz, i0[1] + dy, i0[0] + dx])
+            return out
+
+        want = np.array([lerp(q) for q in p])
+        got = got.reshape(4, -1) if got.shape[0] == 4 else got.reshape(-1, 4).T
+        np.testing.assert_allclose(got, np.broadcast_to(want, got.shape), rtol=1e-6)
+        a, b = np.array(mi.render(rgb, spp=1, seed=0)), np.array(mi.render(one, spp=1, seed=0))
+        assert a.shape == b.shape and np.abs(a - b).max() == 0.0 and 0.05 < a.mean() < 0.95, (a.mean(), b.mean())
+        holed = np.repeat(grey[..., None], 3, axis=3)
+        holed[0, 0, 0] = 0.0
+        with pytest.raises(Exception, match=r"grey field, but 1 of its voxels are 0.*v/4"):
+            sc = _spectral_grid_scene(tmp_path, holed, "holed.vol")
+            sc.integrator().render(sc, 0, seed=0, spp=1)  # mi.render wraps the message in Dr.Jit's own
+        colour = np.repeat(grey[..., None], 3, axis=3)
+        colour[..., 0] *= 0.5
+        with pytest.raises(Exception, match=r"RGB grid whose channels differ"):
+            sc = _spectral_grid_scene(tmp_path, colour, "colour.vol")
+            sc.integrator().render(sc, 0, seed=0, spp=1)
+    finally:
+        rcq.set_variant("llvm_ad_rgb")

@@ -745,6 +745,37 @@ def _albedo(params, default):
     return (*_constant_albedo(values), None)
 
 
+#: how far from 0 a grey voxel's third sigmoid coefficient may be (Mitsuba's fit of an RGB grey of 0.5 gives 0
+#: or -5.96e-8, one float step of the model's 0.5: a spectrum constant to 3e-8)
+GREY_SPECTRUM_COEFF = 1e-6
+
+
+def _spectral_grey(data: np.ndarray, block: int = 1 << 22):
+    """``(field (Z, Y, X, 1), None)`` for a spectral variant's RGB grid (``(Z, Y, X, 4)``: the sigmoid model's
+    coefficients c0, c1, c2 and a scale, Mitsuba's ``src/volumes/grid.cpp``) that volpath reads as one grey
+    field, else ``(None, why)``. Mitsuba evaluates it as ``lerp(model(c)) * lerp(scale)`` (the trilinear
+    interpolations of the voxels' model values and of their scales, multiplied): the same as one channel
+    ``scale / 2`` interpolated where every voxel's model is the constant 0.5 (c0 = c1 = 0, c2 within
+    :data:`GREY_SPECTRUM_COEFF` of 0: the fit of an RGB grey, r = g = b > 0). A voxel of 0 (or below 5e-9: its
+    scale is floored at 1e-8 before the fit) has the model of black, 0: halfway between it and a voxel of
+    value v volpath has 0.25 v, not the 0.5 v of one channel, which rcq's one-field kernel cannot give."""
+    z = data.shape[0]
+    step = max(1, block // max(1, 4 * int(np.prod(data.shape[1:3]))))
+    coloured = black = 0
+    for k in range(0, z, step):
+        c = data[k:k + step]
+        coloured += int(np.count_nonzero((c[..., 0] != 0) | (c[..., 1] != 0)))
+        black += int(np.count_nonzero(~(np.abs(c[..., 2]) <= GREY_SPECTRUM_COEFF)))
+    if coloured:
+        return None, f" whose channels differ ({coloured} voxels' spectra vary with the wavelength)"
+    if black:
+        return None, (f" of a grey field, but {black} of its voxels are 0 (or below 5e-9): Mitsuba interpolates "
+                      "the voxels' spectra and their scales separately (src/volumes/grid.cpp: lerp(model) x "
+                      "lerp(scale); halfway between a 0 voxel and one of v volpath sees v/4, where one channel "
+                      "gives v/2), which rcq's one-channel field cannot hold")
+    return np.ascontiguousarray(data[..., 3:4]) / np.float32(2.0), None
+
+
 def _extremes(data: np.ndarray) -> tuple[float, float]:
     """The data's (min, max) as floats ((0, 0) for no data; NaN where a value is NaN): one pass each, shared by
     the checks of a new grid (each took its own two: six passes over the grid, 1.1 s at 512^3 on a loaded
@@ -830,14 +861,16 @@ def _grid_of(shape, data_format: str) -> Grid:
                          "(Z, Y, X, 1) tensor (one channel)")
     if mi.is_spectral and not homogeneous and data.shape[3] == 4:
         # a 3-channel (RGB) .vol in a spectral variant, which Mitsuba stores as each voxel's spectrum: three
-        # sigmoid coefficients and a scale, twice its largest channel (src/volumes/grid.cpp); before, "has 4
-        # channels ... these differ" of a file of 3 equal ones
-        grey = " (its channels are equal: a grey field)" if not np.any(data[..., :3]) else ""
-        raise SceneError(
-            f"the 'sigma_t' grid is an RGB grid{grey}, which in the spectral variant {mi.variant()!r} Mitsuba holds "
-            "as each voxel's spectrum (sigmoid coefficients and a scale: shape "
-            f"{tuple(data.shape)}); rcq reads one-channel grids there: write the field as one channel into the "
-            ".vol file (e.g. mi.VolumeGrid(data[..., :1]).write(...)), or render it in an RGB variant")
+        # sigmoid coefficients and a scale, twice its largest channel (src/volumes/grid.cpp); a grey one whose
+        # spectra are all one constant is read as its one channel
+        field, why = _spectral_grey(data)
+        if field is None:
+            raise SceneError(
+                f"the 'sigma_t' grid is an RGB grid{why}, which in the spectral variant {mi.variant()!r} Mitsuba "
+                "holds as each voxel's spectrum (sigmoid coefficients and a scale: shape "
+                f"{tuple(data.shape)}); rcq reads one-channel grids there: write the field as one channel into "
+                "the .vol file (e.g. mi.VolumeGrid(data[..., :1]).write(...)), or render it in an RGB variant")
+        data, device = field, None
     if data.shape[3] != 1 and not channels_equal(data):
         raise SceneError(
             f"the 'sigma_t' grid has {data.shape[3]} channels; the ray caster needs one (a scalar field; "

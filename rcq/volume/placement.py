@@ -204,6 +204,14 @@ class _Probe:
         self.shape = tuple(int(s) for s in tensor.shape)  # (Z, Y, X, C)
         self.gain = 1.0
         self._axis, self._ramp = None, None
+        # a spectral variant's RGB grid (rcq reads a grey one: rcq.volume.grid._spectral_grey): sigmoid
+        # coefficients and a scale per voxel, which eval_1 refuses; its spectral eval is lerp(model) x
+        # lerp(scale) (src/volumes/grid.cpp), so the tangent on the scale channel alone is lerp(model) x the
+        # ramp's lookup: the ramp's, times the constant model of a grey grid (the gain)
+        self._scale_only = None
+        if mi.is_spectral and self.shape[3] == 4:
+            n = int(np.prod(self.shape))
+            self._scale_only = mi.TensorXf(dr.select(dr.arange(mi.UInt32, n) % 4 == 3, 1.0, 0.0), self.shape)
         if self.shape[3] > 1:  # eval_1 returns the luminance or mean of the channels: divide by its gain
             one = np.array([[0.0, 0.0, 0.0]])
             self.gain = float(self._forward(one, dr.full(mi.TensorXf, 1.0, self.shape))[1][0])
@@ -228,7 +236,11 @@ class _Probe:
         p32 = np.asarray(points, dtype=np.float32)
         it = dr.zeros(mi.Interaction3f, len(p32))
         it.p = mi.Point3f(*(_aligned(p32[:, i]) for i in range(3)))
-        v = self.vol.eval_1(it)
+        if self._scale_only is None:
+            v = self.vol.eval_1(it)
+        else:
+            v = self.vol.eval(it)[0]
+            tangent = tangent * self._scale_only
         dr.set_grad(self.tensor, tangent)
         # Keep the edges: with several channels the texture's storage is an AD node computed from the
         # tensor (repacked to 4 channels), and clearing its edge would cut the next probe off the tensor.
