@@ -32,7 +32,8 @@ class _Parser(argparse.ArgumentParser):
 #: flags users bring from `rcq render` to commands that choose them themselves: what they do instead
 _FLAG_HINTS = {
     ("compare", "--spp"): "; compare chooses its own sample counts (volpath 8 batches of 256 spp against raycast "
-                          "4 of 32 for the agreement, a sweep of spp and f for speed against error; --quick: fewer)",
+                          "4 of 32 for the agreement, a sweep of spp and f for speed against error; --quick: fewer; "
+                          "--volpath-spp N: volpath's batches of N spp)",
     ("precision", "--spp"): "; precision renders at the scene's own sample count (its sampler's sample_count)",
 }
 
@@ -658,8 +659,11 @@ def cmd_compare(args) -> int:
     path = _scene_file(args.scene)
     opts = _raycast(args, path)
     res = run_compare(path, args.output, res=args.res, quick=args.quick,
-                      defines=_defines(args.define), raycast_options=opts, progress=_say(args))
-    print(format_table(res))
+                      defines=_defines(args.define), raycast_options=opts, progress=_say(args),
+                      volpath_spp=args.volpath_spp, allow_slow_volpath=args.allow_slow_volpath,
+                      media_only=args.media_only)
+    # the offsets, coverage and reference lines were said as progress (--quiet: not, and the table has them)
+    print(format_table(res, notes=bool(getattr(args, "quiet", False))))
     verdict = res["agreement"]
     print(f"{'PASS' if verdict['passed'] else 'FAIL'}: raycast and volpath "
           f"{'agree' if verdict['passed'] else 'disagree'} (see {args.output}/t_image.png)")
@@ -941,6 +945,17 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene defaults")
     c.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
                    help="raycast options for the agreement check, e.g. opacity_correction=false")
+    c.add_argument("--volpath-spp", type=_positive, metavar="N",
+                   help="volpath's spp in each of the agreement's batches (default 256, --quick 64), the largest of "
+                        "its speed rows and half (--quick) or a quarter of its unlimited-depth render: volpath's "
+                        "cost in proportion (a dense medium's null collisions)")
+    c.add_argument("--allow-slow-volpath", action="store_true",
+                   help="run where volpath is expected to make over 1000 null collisions a path (refused "
+                        "otherwise: hours of kernels that cannot be stopped midway)")
+    c.add_argument("--media-only", action="store_true",
+                   help="compare the media alone: both renders drop the scene's shapes that are no medium's "
+                        "boundary (a floor, a backdrop rectangle, a mesh; area lights with their shapes), which "
+                        "raycast does not draw; the report says which")
     _common(c)
     c.set_defaults(func=cmd_compare)
 

@@ -639,10 +639,15 @@ def time_to_reach(points, target: float, rates=None, monte_carlo: bool = True):
 
 
 def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = False, defines=None,
-                raycast_options=None, progress=print) -> dict:
+                raycast_options=None, progress=print, volpath_spp: int | None = None,
+                allow_slow_volpath: bool = False, media_only: bool = False) -> dict:
     """See the module docstring. ``raycast_options`` (dict) change the raycast
     of the agreement check, e.g. ``{"opacity_correction": False,
     "samples_per_voxel": 4.0}`` to show that the check catches a wrong one.
+    ``volpath_spp``: the spp of each of the agreement's volpath batches (default 64 with ``quick``, else 256),
+    the largest of the speed rows' spp (the sweep's counts up to it, or it alone) and half (a quarter without
+    ``quick``) of the unlimited-depth render's: volpath's cost, in proportion (:func:`volpath_paths`).
+    ``allow_slow_volpath``: run where volpath's null collisions would refuse it (:func:`dense_medium_check`).
     The files land in ``out_dir`` together at the end (:func:`rcq.io.images.staged`): an interrupted
     compare leaves an earlier one's files there whole."""
     from rcq.analysis import progress as bars
@@ -650,14 +655,37 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     # catch_warnings: the filter _compare adds (its one line about undrawn shapes) ends with the run
     with io.staged(out_dir) as put, bars.closing(), warnings.catch_warnings():
         return _compare(scene_path, put, res=res, quick=quick, defines=defines, raycast_options=raycast_options,
-                        progress=progress)
+                        progress=progress, volpath_spp=volpath_spp, allow_slow=allow_slow_volpath,
+                        media_only=media_only)
 
 
-def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_options, progress) -> dict:
+def check_volpath_spp(volpath_spp) -> None:
+    """``volpath_spp`` is None or a whole number of at least 1 (an OptionError naming it otherwise)."""
+    if volpath_spp is None:
+        return
+    if isinstance(volpath_spp, bool) or not isinstance(volpath_spp, (int, np.integer)) or volpath_spp < 1:
+        raise OptionError(f"compare: volpath_spp (--volpath-spp) must be a whole number of at least 1, volpath's "
+                          f"samples per pixel in each of the agreement's batches (got {volpath_spp!r})")
+
+
+def volpath_counts(quick: bool, volpath_spp: int | None = None) -> tuple:
+    """``(batches, spp, sweep, full_spp)``: the agreement's volpath batches and their spp, the speed rows' spp
+    and the unlimited-depth render's spp, with ``volpath_spp`` in place of the batches' 64 (``quick``) or 256."""
+    B, spp = (6, 64) if quick else (8, 256)
+    sweep = SPP_SWEEP[:3] if quick else SPP_SWEEP
+    if volpath_spp is not None:
+        spp = int(volpath_spp)
+        sweep = tuple(s for s in sweep if s < spp) + (spp,)
+    return B, spp, sweep, spp * (2 if quick else 4)
+
+
+def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_options, progress,
+             volpath_spp=None, allow_slow=False, media_only=False) -> dict:
     from rcq.analysis import progress as bars
     from rcq.analysis.plots import speed_vs_error_plot, t_image_plot
     from rcq.analysis.provenance import render_key
 
+    check_volpath_spp(volpath_spp)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     scene = load_scene_with(scene_path, defines, size=res)  # the film set directly where no res default
     sampler = scene.sensors()[0].sampler().class_name() if scene.sensors() else "IndependentSampler"
@@ -740,7 +768,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         raise OptionError(f"compare: no medium has any extinction ({said}): raycast and volpath both render the "
                           "environment exactly, and the test would PASS on 0 values whatever raycast does; give "
                           "the medium a positive scale and sigma_t")
-    nulls = dense_medium_check(scene, grids, mask, quick, progress)
+    nulls = dense_medium_check(scene, grids, mask, quick, progress, volpath_spp=volpath_spp, allow=allow_slow)
     outside = sensor_medium_outside(scene)
     sensor = scene.sensors()[0]
     if outside is not None and sensor.get_medium().is_homogeneous():  # no agreement to test: different scenes
@@ -796,11 +824,12 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                     "sampler": scene.sensors()[0].sampler().class_name(), "scene_sampler": sampler,
                     "colour_space": colour_space(scene), "volpath_null_collisions": nulls,
                     "key": render_key(scene_path, scene, defines, integrator=probe,
-                                      extra={"quick": quick, "volpath": str(volpath)})}
+                                      extra={"quick": quick, "volpath": str(volpath),
+                                             **({"volpath_spp": volpath_spp} if volpath_spp else {}),
+                                             **({"media_only": True} if media_only else {})})}
 
-    B_vp, spp_vp = (6, 64) if quick else (8, 256)
+    B_vp, spp_vp, spp_sweep, spp_full = volpath_counts(quick, volpath_spp)
     f_sweep = F_SWEEP[:4] if quick else F_SWEEP
-    spp_sweep = SPP_SWEEP[:3] if quick else SPP_SWEEP
     steps = B_vp + 4 + 2 * (len(f_sweep) + len(spp_sweep)) + 2 + len(spp_sweep) + 1  # renders, references
     bar = bars.bar(steps, "compare")
     tick = lambda: bar.update(1)  # noqa: E731
@@ -966,7 +995,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     if scattering:
         full = io.colour(to_rgb(render(agree_scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1,
                                                                        "hide_emitters": hide}),
-                                       spp=spp_vp * (2 if quick else 4), seed=77)))  # an rgba film's alpha: no light
+                                       spp=spp_full, seed=77)))  # an rgba film's alpha: no light
         tick()
         single = vp.mean(axis=0)  # render_batches' RGB
         result["multiple_scattering"] = {
@@ -1004,26 +1033,29 @@ def _duration(seconds: float) -> str:
     return f"{seconds:.0f} s"
 
 
-def volpath_paths(quick: bool) -> int:
+def volpath_paths(quick: bool, volpath_spp: int | None = None) -> int:
     """The volpath paths compare traces per pixel: the agreement's batches, the speed rows' spp, and the
-    unlimited-depth render of a scattering medium (at most)."""
-    B, spp = (6, 64) if quick else (8, 256)
-    return B * spp + sum(SPP_SWEEP[:3] if quick else SPP_SWEEP) + spp * (2 if quick else 4)
+    unlimited-depth render of a scattering medium (at most); :func:`volpath_counts`."""
+    B, spp, sweep, full = volpath_counts(quick, volpath_spp)
+    return B * spp + sum(sweep) + full
 
 
-def dense_medium_check(scene, grids, mask, quick: bool, progress) -> dict:
+def dense_medium_check(scene, grids, mask, quick: bool, progress, volpath_spp: int | None = None,
+                       allow: bool = False) -> dict:
     """volpath's expected null collisions per path (:mod:`rcq.analysis.collisions`), said where many and
     refused (an OptionError, before anything is rendered) where absurd: the mean over the medium's pixels
     above :data:`NULL_COLLISIONS_REFUSED`. Each null collision is a lookup of the grid in a kernel that Dr.Jit
     runs to its end: absorb.xml at scale 1e7 (1.05e4 a path, up to 1.0e6) ran 80 s past a SIGTERM at 8x8
-    --quick, and would take hours at compare's 48x48 (review73)."""
+    --quick, and would take hours at compare's 48x48 (review73). ``allow`` (``--allow-slow-volpath``): said, not
+    refused; ``volpath_spp`` (``--volpath-spp``) lowers the paths a pixel (review78: the refusal had no way
+    past it, nor a way to make volpath's part cheaper)."""
     from rcq.analysis.collisions import expected_null_collisions, majorant
 
     n = expected_null_collisions(scene, grids)
     seen = n[mask] if mask.shape == n.shape else n.ravel()
     mean = float(seen.mean()) if seen.size else 0.0
     peak = float(n.max(initial=0.0))
-    paths = volpath_paths(quick)
+    paths = volpath_paths(quick, volpath_spp)
     total = float(n.sum()) * paths
     out = {"mean_per_path": mean, "max_per_path": peak, "paths_per_pixel": paths, "total": total}
     if mean <= NULL_COLLISIONS_SLOW:
@@ -1037,15 +1069,22 @@ def dense_medium_check(scene, grids, mask, quick: bool, progress) -> dict:
             f"{dense.shape_id or '(no id)'!r} has majorant {mu:.3g} (scale {dense.scale:g} x largest sigma_t "
             f"{float(np.max(dense.data, initial=0.0)):g}) over a box {diagonal:.3g} across, and a path makes a "
             "tentative collision every 1/majorant where the medium is thinner than that")
-    if mean > NULL_COLLISIONS_REFUSED:
+    one = float(n.sum()) * volpath_paths(quick, 1)
+    if mean > NULL_COLLISIONS_REFUSED and not allow:
         raise OptionError(
             f"compare: {what}; at 2 million a second (2 LLVM cores) that is at least {_duration(total / 2e6)} of "
-            "kernels that Dr.Jit cannot stop midway. Lower the "
+            "kernels that Dr.Jit cannot stop midway. To run it anyway add --allow-slow-volpath, with "
+            f"--volpath-spp N for fewer volpath samples (--volpath-spp 1: {volpath_paths(quick, 1)} paths a pixel, "
+            f"at least {_duration(one / 2e6)}; a test of fewer samples has a wider floor). Or lower the "
             f"medium's scale or its sigma_t (a CT's attenuation per millimetre in a scene in metres is 1000 "
             f"times too large; the bundled absorb.xml makes 6.5 a path, the limit is {NULL_COLLISIONS_REFUSED:g}), "
             "or render raycast alone (rcq render / rcq sweep: its cost does not grow with the density); a volpath "
             "image by itself at low spp: rcq render SCENE -D integrator=volpath --spp 4 (one render; Ctrl-C stops it)")
-    progress(f"NOTE: {what}: its renders will be slow")
+    if mean > NULL_COLLISIONS_REFUSED:
+        progress(f"NOTE: {what}: at 2 million a second at least {_duration(total / 2e6)} of volpath renders "
+                 "(run on, as --allow-slow-volpath asks)")
+    else:
+        progress(f"NOTE: {what}: its renders will be slow")
     return out
 
 
@@ -1076,22 +1115,15 @@ def json_safe(value):
     return value
 
 
-def format_table(result: dict) -> str:
-    lines = [f"{'method':8s} {'setting':9s} {'seconds':>8s} {'compile':>8s} {'RMSE':>9s} {'max':>9s} "
-             f"{'PSNR':>7s} {'FLIP':>7s} {'RMSE(med)':>9s}"]
-    for r in result["rows"]:
-        flip = "-" if r["flip"] is None else f"{r['flip']:.4f}"
-        med = "-" if r.get("rmse_medium") is None else f"{r['rmse_medium']:.2e}"
-        lines.append(f"{r['method']:8s} {r['setting']:9s} {r['seconds']:8.3f} {r['compile_s']:8.3f} "
-                     f"{r['rmse']:9.2e} {r['max_abs']:9.2e} {r['psnr_db']:7.1f} {flip:>7s} {med:>9s}")
+def note_lines(result: dict) -> list[str]:
+    """The lines of the report that :func:`run_compare` also says as progress, as they were said."""
+    lines = []
     if result.get("scene_raycast_options"):
         own = result["scene_raycast_options"]
         lines.append(f"raycast's rows: the scene's options ({', '.join(f'{k}={v!r}' for k, v in own.items())}) at "
                      "each f, against the same at f=64")
     if "medium_pixels" in result:
         lines.append(coverage_line(result["medium_pixels"]))
-    if "XYZ" in result.get("colour_space", ""):
-        lines.append(f"errors and FLIP in {result['colour_space']}")
     if result.get("raycast_monte_carlo"):
         lines.append(monte_carlo_line(result["raycast_rows"]["env_samples"], result["raycast_rows"]["spp"]))
     if "environment_scattering" in result:
@@ -1102,6 +1134,24 @@ def format_table(result: dict) -> str:
         lines.append(describe_offsets(result["offsets"]))
     if "volpath_reference" in result:
         lines.append(volpath_reference_line(result["volpath_reference"]))
+    return lines
+
+
+def format_table(result: dict, notes: bool = True) -> str:
+    """The speed rows and times to an RMSE; ``notes``: with the lines compare says as progress too (the
+    offsets, the coverage, the volpath rows' reference, ...). ``rcq compare`` prints them once: as progress,
+    or (``--quiet``, no progress) here (review78: both, so each came twice)."""
+    lines = [f"{'method':8s} {'setting':9s} {'seconds':>8s} {'compile':>8s} {'RMSE':>9s} {'max':>9s} "
+             f"{'PSNR':>7s} {'FLIP':>7s} {'RMSE(med)':>9s}"]
+    for r in result["rows"]:
+        flip = "-" if r["flip"] is None else f"{r['flip']:.4f}"
+        med = "-" if r.get("rmse_medium") is None else f"{r['rmse_medium']:.2e}"
+        lines.append(f"{r['method']:8s} {r['setting']:9s} {r['seconds']:8.3f} {r['compile_s']:8.3f} "
+                     f"{r['rmse']:9.2e} {r['max_abs']:9.2e} {r['psnr_db']:7.1f} {flip:>7s} {med:>9s}")
+    if "XYZ" in result.get("colour_space", ""):
+        lines.append(f"errors and FLIP in {result['colour_space']}")
+    if notes:
+        lines += note_lines(result)
     for target, e in result["time_to_rmse"].items():
         lines.append(f"time to RMSE {target}: raycast {e['raycast'][0]:.3g} s ({e['raycast'][1]}), "
                      f"volpath {e['volpath'][0]:.3g} s ({e['volpath'][1]}): ratio {e['ratio']:.3g}")
