@@ -102,3 +102,116 @@ def test_compare_says_each_report_line_once(tmp_path, quiet):
         if quiet:
             assert line in proc.stdout
     assert text.count("method   setting") == 1
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 3. a backdrop behind the medium: compare the media alone
+
+_BACKDROP_SCENE = """<scene version="3.0.0">
+    <integrator type="raycast"/>
+    <sensor type="perspective">
+        <float name="fov" value="30"/>
+        <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="4"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/>
+            <rfilter type="box"/></film>
+    </sensor>
+    LIGHT
+    <shape type="cube">
+        <bsdf type="null"/>
+        <medium type="heterogeneous" name="interior">
+            <float name="scale" value="2"/>
+            <rgb name="albedo" value="0"/>
+            <volume type="gridvolume" name="sigma_t"><string name="filename" value="GRID"/>
+                <boolean name="accel" value="false"/>
+                <transform name="to_world"><translate value="-1, -1, -1"/><scale value="2"/></transform>
+            </volume>
+        </medium>
+    </shape>
+    <shape type="rectangle" id="backdrop">
+        <transform name="to_world"><scale value="5"/><translate value="0, 0, -2"/></transform>
+        BACKDROP
+    </shape>
+</scene>
+"""
+_SKY = '<emitter type="constant"><rgb name="radiance" value="1"/></emitter>'
+
+
+def _backdrop(tmp_path, light=_SKY, backdrop='<bsdf type="diffuse"/>'):
+    """A cube on [-1, 1]^3 holding an 8^3 blob (scale 2, albedo 0) seen from z = 4 (fov 30, 8x8: at the cube's
+    front face, 3 away, the view spans +-tan(15 deg) x 3 = +-0.80, inside the face's +-1, so every pixel's ray
+    meets the cube), a 10x10 rectangle at z = -2 behind it filling the view, and ``light``."""
+    import mitsuba as mi
+    import numpy as np
+
+    z, y, x = np.mgrid[0:8, 0:8, 0:8] / 7.0 - 0.5
+    mi.VolumeGrid(np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.1).astype(np.float32)[..., None]).write(
+        str(tmp_path / "blob.vol"))
+    path = tmp_path / "backdrop.xml"
+    path.write_text(_BACKDROP_SCENE.replace("GRID", str(tmp_path / "blob.vol")).replace("LIGHT", light)
+                    .replace("BACKDROP", backdrop), encoding="utf-8")
+    return str(path)
+
+
+def test_media_only_compares_the_medium_in_front_of_a_backdrop(tmp_path):
+    """A user's scene: a medium in a cube that fills the view (8x8), a diffuse rectangle ('backdrop') behind it
+    filling the view too, a white sky. Before: ``rcq compare backdrop.xml --quick --res 8`` refused ("every
+    pixel that sees a medium also sees a shape raycast does not draw ... remove it"), and the only way was to
+    edit a copy of the scene. Now the refusal names ``--media-only``; with it both renders leave the rectangle
+    out, the report says so ("leave out 1 shape(s) ... 'backdrop' (Rectangle)", compare.json's media_only),
+    and none of the 64 pixels the medium covers is left out of the agreement (without the flag all 64 would be:
+    the refusal), which PASSes."""
+    import json
+
+    scene = _backdrop(tmp_path)
+    out = tmp_path / "out"
+    proc, _ = _rcq(["compare", scene, "-o", str(out), "--quick", "--res", "8"], tmp_path)
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+    assert "also sees a shape raycast does not draw" in proc.stderr and "--media-only" in proc.stderr, proc.stderr
+    proc, took = _rcq(["compare", scene, "-o", str(out), "--quick", "--res", "8", "--media-only"], tmp_path)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr[-3000:])
+    text = proc.stdout + proc.stderr
+    assert text.count("--media-only: both renders") == 1, text
+    assert "leave out 1 shape(s)" in text and "'backdrop' (Rectangle)" in text, text
+    assert "left out of the agreement" not in text, text
+    assert "the medium covers 64 of its 64 pixels" in text, text
+    with open(out / "compare.json", encoding="utf-8") as fh:
+        report = json.load(fh)
+    assert report["media_only"] == {"dropped": ["'backdrop' (Rectangle)"]}
+    assert "undrawn_shapes" not in report
+
+
+def test_media_only_refuses_where_the_backdrop_is_the_only_light(tmp_path):
+    """The same scene lit by its backdrop alone (an area emitter on the rectangle, no sky): --media-only would
+    leave both images 0 (a test passing whatever raycast does). Refused, naming the shape and what to do, before
+    anything is rendered."""
+    scene = _backdrop(tmp_path, light="", backdrop='<emitter type="area"><rgb name="radiance" value="1"/></emitter>')
+    proc, _ = _rcq(["compare", scene, "-o", str(tmp_path / "out"), "--quick", "--res", "8", "--media-only"],
+                   tmp_path)
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+    assert "the scene's only light" in proc.stderr and "'backdrop' (Rectangle, an area light)" in proc.stderr, \
+        proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_media_only_xml_keeps_media_and_invisible_shapes():
+    """What _media_only keeps, by hand: a shape with an interior (a <medium> nested or a <ref>), an exterior ref,
+    a null-BSDF sphere (nested, or a <ref> to a top-level null bsdf) without an emitter; and what it drops: a
+    diffuse rectangle, a null-BSDF rectangle that is an area light, a shape with a <ref> to a diffuse bsdf."""
+    import xml.etree.ElementTree as ET
+
+    from rcq.io.scene import _media_only
+
+    text = """<scene version="3.0.0"><bsdf type="null" id="nb"/><bsdf type="diffuse" id="db"/>
+    <medium type="homogeneous" id="m"/>
+    <shape type="cube" id="k1"><bsdf type="null"/><medium type="homogeneous" name="interior"/></shape>
+    <shape type="cube" id="k2"><ref id="nb"/><ref id="m" name="interior"/></shape>
+    <shape type="sphere" id="k3"><ref id="nb"/><ref id="m" name="exterior"/></shape>
+    <shape type="sphere" id="k4"><bsdf type="null"/></shape>
+    <shape type="sphere" id="k5"><ref id="nb"/></shape>
+    <shape type="rectangle" id="d1"><bsdf type="diffuse"/></shape>
+    <shape type="rectangle" id="d2"><bsdf type="null"/><emitter type="area"/></shape>
+    <shape type="rectangle" id="d3"><ref id="db"/></shape>
+    </scene>"""
+    kept = [el.get("id") for el in ET.fromstring(_media_only(text)) if el.tag == "shape"]
+    assert kept == ["k1", "k2", "k3", "k4", "k5"]

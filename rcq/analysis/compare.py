@@ -497,7 +497,7 @@ def pixel_correlation(rfilter, step: float = 1 / 512) -> tuple | None:
     return tuple(v / a[0] for v in a) if a[0] > 0 else None
 
 
-def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independent: bool):
+def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independent: bool, media_only: bool = False):
     """``(scene, line)``: the scene the agreement renders, and what compare says of it (None: nothing to say).
     A film whose reconstruction filter is wider than a box (Mitsuba's default ``gaussian``, radius 2; ``tent``,
     ``mitchell``, ...) splats each sample into the pixels within its radius: where volpath's escaping samples
@@ -512,7 +512,8 @@ def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independen
         return scene, None
     name = {"GaussianFilter": "gaussian", "TentFilter": "tent", "MitchellNetravaliFilter": "mitchell",
             "CatmullRomFilter": "catmullrom", "LanczosSincFilter": "lanczos"}.get(rf.class_name(), rf.class_name())
-    boxed = load_scene_with(scene_path, defines, size=res, independent_sampler=independent, box_filter=True)
+    boxed = load_scene_with(scene_path, defines, size=res, independent_sampler=independent, box_filter=True,
+                            media_only=media_only)
     if boxed.sensors()[0].film().rfilter().class_name() != "BoxFilter":
         return scene, (f"compare: the film's reconstruction filter ({name}, radius {float(rf.radius()):g} pixels) "
                        "is kept for the agreement (its film is not in the scene file to give a box filter): "
@@ -688,6 +689,10 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     check_volpath_spp(volpath_spp)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     scene = load_scene_with(scene_path, defines, size=res)  # the film set directly where no res default
+    dropped = media_only_scene_check(scene, scene_path, defines, res) if media_only else None
+    if media_only:
+        scene = load_scene_with(scene_path, defines, size=res, media_only=True)
+        progress(media_only_line(dropped))
     sampler = scene.sensors()[0].sampler().class_name() if scene.sensors() else "IndependentSampler"
     independent = sampler != "IndependentSampler"
     if independent:
@@ -697,7 +702,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         # with a stratified sampler: volpath's image mean 0.6136 +- 0.0006 against the exact 0.6068; 0.6068
         # with independent), so compare failed on volpath's error. Every render here takes the independent
         # sampler at the scene's sample count: the same expectation (pixel filter and all) for both renderers.
-        scene = load_scene_with(scene_path, defines, size=res, independent_sampler=True)
+        scene = load_scene_with(scene_path, defines, size=res, independent_sampler=True, media_only=media_only)
         kept = scene.sensors()[0].sampler().class_name()
         progress(f"compare: the sensor's sampler ({sampler}) replaced by an independent one for every render "
                  "here: volpath is biased under samplers whose dimensions are correlated (Mitsuba 3.9.1's "
@@ -721,7 +726,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         raise OptionError(f"{exc}. --raycast tf={raycast_options['tf']} sets the agreement check's raycast "
                           "only (the speed rows sweep f on the scene's own): set tf in the scene file (its "
                           "<string name=\"tf\" value=\"none\"/>, without the tf_* and shading options)") from None
-    agree_scene, filter_line = box_filter_scene(scene, scene_path, defines, res, independent)
+    agree_scene, filter_line = box_filter_scene(scene, scene_path, defines, res, independent, media_only)
     if filter_line:
         progress(filter_line)
     to_rgb = film_srgb(scene)  # an xyz film's X, Y, Z as linear sRGB: every number and FLIP below in sRGB
@@ -806,14 +811,16 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
             + ("the environment's, from some directions" if scene.environment() is not None else
                "shadow rays from the medium to a light meet them")
             + "), in pixels throughout the medium: the two render different scenes and compare would FAIL "
-            "whatever raycast does; remove them from the scene (or a copy of it) to compare the medium")
+            "whatever raycast does; remove them from the scene (or a copy of it) to compare the medium, or add "
+            "--media-only (both renders leave out the shapes that are no medium's boundary)")
     undrawn, undrawn_names = undrawn_pixels(agree_scene) if undrawn_all else (np.zeros_like(mask), [])
     undrawn_own = undrawn if agree_scene is scene or not undrawn_all else undrawn_pixels(scene)[0]
     if undrawn.any() and not (mask & ~escapes & ~undrawn).any():
         raise OptionError(
             f"compare: every pixel that sees a medium also sees a shape raycast does not draw "
             f"({', '.join(map(repr, undrawn_names))}; volpath draws it), so nothing would be tested; remove it "
-            "from the scene (or a copy of it) to compare the medium")
+            "from the scene (or a copy of it) to compare the medium, or add --media-only (both renders leave out "
+            "the shapes that are no medium's boundary, a backdrop with them)")
     max_depth = 2 if scattering else -1
     hide = bool(probe.renderer.options.hide_emitters)  # volpath leaves the sky out too
     volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth, "hide_emitters": hide})
@@ -823,6 +830,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                     "volpath_max_depth": max_depth,
                     "sampler": scene.sensors()[0].sampler().class_name(), "scene_sampler": sampler,
                     "colour_space": colour_space(scene), "volpath_null_collisions": nulls,
+                    **({"media_only": {"dropped": dropped}} if media_only else {}),
                     "key": render_key(scene_path, scene, defines, integrator=probe,
                                       extra={"quick": quick, "volpath": str(volpath),
                                              **({"volpath_spp": volpath_spp} if volpath_spp else {}),
@@ -1115,9 +1123,37 @@ def json_safe(value):
     return value
 
 
+def media_only_scene_check(scene, scene_path: str, defines: dict, res: int) -> list[str]:
+    """``--media-only``: the shapes the scene's renders leave out (:func:`rcq.volume.grid.undrawn_shapes` of the
+    scene as it is), refused where some stay (in an included file, a shape group) or where no light is left (a
+    backdrop area light the only one: both images would be 0 and the test pass whatever raycast does)."""
+    dropped = undrawn_shapes(scene)
+    kept = load_scene_with(scene_path, defines, size=res, media_only=True)
+    left = undrawn_shapes(kept)
+    if left:
+        raise OptionError(f"compare: --media-only left in {len(left)} shape(s) that are no medium's boundary "
+                          f"({', '.join(left[:6])}): they are not top-level <shape>s of the scene file (an "
+                          "included file or a shape group); remove them from a copy of the scene")
+    if dropped and not kept.emitters():
+        raise OptionError(f"compare: --media-only leaves out {', '.join(dropped[:6])}, the scene's only light: "
+                          "both renders would be 0 and the test pass whatever raycast does; give a copy of the "
+                          "scene another emitter (e.g. <emitter type=\"constant\"/>)")
+    return dropped
+
+
+def media_only_line(dropped: list[str]) -> str:
+    if not dropped:
+        return "compare: --media-only: every shape of the scene is a medium's boundary (or invisible): none left out"
+    return (f"compare: --media-only: both renders (volpath's and raycast's, every row) leave out {len(dropped)} "
+            f"shape(s) that are no medium's boundary, with the area lights among them ({', '.join(dropped[:6])}"
+            f"{' ...' if len(dropped) > 6 else ''}): what is compared is the media alone, not the scene")
+
+
 def note_lines(result: dict) -> list[str]:
     """The lines of the report that :func:`run_compare` also says as progress, as they were said."""
     lines = []
+    if "media_only" in result:
+        lines.append(media_only_line(result["media_only"]["dropped"]))
     if result.get("scene_raycast_options"):
         own = result["scene_raycast_options"]
         lines.append(f"raycast's rows: the scene's options ({', '.join(f'{k}={v!r}' for k, v in own.items())}) at "

@@ -297,7 +297,7 @@ def load_scene(path: str, **defaults):
 
 
 def load_scene_with(path: str, defines: dict | None = None, *, size: int | None = None,
-                    independent_sampler: bool = False, box_filter: bool = False):
+                    independent_sampler: bool = False, box_filter: bool = False, media_only: bool = False):
     """:func:`load_scene` with ``defines`` as a dict, and optionally the film's longer side made ``size``
     pixels, its aspect ratio kept (the other side ``round(size * short / long)``, at least 1): through the
     scene's ``res`` default where its film's width and height are both ``$res`` (a square film the scene
@@ -305,7 +305,8 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     itself (its crop window scaled with it). ``independent_sampler``: every sensor's sampler of the scene
     file made ``independent``, its ``sample_count`` and ``seed`` kept (:func:`_independent_samplers`).
     ``box_filter``: every sensor's film of the scene file given ``<rfilter type="box"/>`` in place of its own
-    (:func:`_box_filters`)."""
+    (:func:`_box_filters`). ``media_only``: the scene file's shapes that are no medium's boundary left out, with
+    the area lights they carry (:func:`_media_only`)."""
     from rcq.io.volfile import check_vol
 
     path = os.fsdecode(os.fspath(path))  # a pathlib.Path from Python (mi.load_file takes a str only)
@@ -326,6 +327,8 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
         text = _independent_samplers(text if text is not None else _xml_text(path))
     if box_filter:
         text = _box_filters(text if text is not None else _xml_text(path))
+    if media_only:
+        text = _media_only(text if text is not None else _xml_text(path))
     if text is not None:
         # a -D whose only $uses were the film's sizes (or a sampler's other properties), now written out or
         # gone: Mitsuba would refuse it as unused
@@ -497,6 +500,29 @@ def _xml_text(path: str) -> str:
     import xml.etree.ElementTree as ET
 
     return ET.tostring(_sensor_inlined(path), encoding="unicode")
+
+
+def _media_only(text: str) -> str:
+    """``text`` without its scene's ``<shape>``s that are no medium's boundary (no ``interior`` nor ``exterior``,
+    a ``<ref>`` or a nested ``<medium>``), and their area ``<emitter>``s with them: a floor, a backdrop
+    rectangle, a mesh, which rcq's integrators do not draw and volpath does. A shape with a ``null`` BSDF (nested,
+    or a ``<ref>`` to a top-level one) and no emitter is kept: drawn by neither, it still ends volpath's ray
+    segments (review73's clipped camera). Shapes in included files or shape groups are not reached here."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(text)
+    nulls = {el.get("id") for el in root if el.tag == "bsdf" and el.get("type") == "null" and el.get("id")}
+    for el in list(root):
+        if el.tag != "shape" or el.get("type") in ("shapegroup", "instance"):
+            continue
+        if any(c.tag in ("ref", "medium") and c.get("name") in ("interior", "exterior") for c in el):
+            continue
+        null = any((c.tag == "bsdf" and c.get("type") == "null")
+                   or (c.tag == "ref" and c.get("id") in nulls and c.get("name") in (None, "bsdf")) for c in el)
+        if null and not any(c.tag == "emitter" for c in el):
+            continue
+        root.remove(el)
+    return ET.tostring(root, encoding="unicode")
 
 
 def _independent_samplers(text: str) -> str:
