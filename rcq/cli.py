@@ -555,6 +555,12 @@ def cmd_render(args) -> int:
 
     for line in scene_warnings(scene, integrator):
         _warn(line)
+    from rcq.analysis.collisions import render_warning
+
+    # volpath on a dense medium: hours of null collisions, said before the render starts (review78)
+    dense = render_warning(scene, integrator, args.spp or sensor.sampler().sample_count(), index)
+    if dense:
+        _warn(dense)
     t0 = time.perf_counter()
     img = render(scene, integrator=integrator, spp=args.spp, sensor=index)
     seconds = time.perf_counter() - t0

@@ -215,3 +215,70 @@ def test_media_only_xml_keeps_media_and_invisible_shapes():
     </scene>"""
     kept = [el.get("id") for el in ET.fromstring(_media_only(text)) if el.tag == "shape"]
     assert kept == ["k1", "k2", "k3", "k4", "k5"]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 2. rcq render: volpath on a dense medium, said before it starts
+
+
+def test_render_warns_before_volpath_starts_on_a_dense_medium(tmp_path):
+    """``rcq render absorb.xml -D integrator=volpath -D scale=1e7 -D res=32 --spp 64`` (review73's case: 1.06e4
+    null collisions a path, 5.6e8 in the 32 x 32 x 64 paths, minutes of one kernel). Before: nothing was said,
+    and the render started. Now a warning comes on stderr before the render starts (the test's hook prints
+    RENDERING as it does, and the test then stops it), giving the expected count, the time (at 2 million a
+    second at least 5 minutes) and what to do: --integrator raycast, a lower scale, fewer samples (--spp)."""
+    scene = _absorb(tmp_path)
+    code = ("import sys, rcq.io.scene as s; c = s.check_scene; "
+            "s.check_scene = lambda *a, **k: (c(*a, **k), print('RENDERING', file=sys.stderr, flush=True))[0]; "
+            "from rcq.cli import main; sys.exit(main(sys.argv[1:]))")
+    proc = subprocess.Popen([sys.executable, "-c", code, "render", scene, "-o", str(tmp_path / "vp.exr"),
+                             "-D", "integrator=volpath", "-D", "scale=1e7", "-D", "res=32", "--spp", "64"],
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    said = []
+    try:
+        t0 = time.monotonic()
+        line = proc.stderr.readline()
+        while line and "RENDERING" not in line and time.monotonic() - t0 < 60:
+            said.append(line)
+            line = proc.stderr.readline()
+        assert "RENDERING" in line, said
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+        proc.stderr.close()
+    text = "".join(said)
+    assert "rcq: warning: volpath is expected to make" in text, text
+    assert "null collisions a path" in text and "at 32x32 and 64 spp" in text and "minutes" in text, text
+    assert "--integrator raycast" in text and "scale" in text and "--spp N" in text, text
+
+
+def test_render_warning_estimate_and_silence():
+    """The warning's figures and where it is silent. absorb.xml at scale 1e7 and 32x32, volpath at 64 spp:
+    1.06e4 null collisions a path over the pixels that see the medium (compare's figure at 8x8: 7.28e3), and
+    the total is the mean over the film times 32 x 32 x 64 paths (5.6e8); at 16 spp a quarter of it. Silent:
+    raycast on the same scene (no null collisions), volpath on it at 8x8 and 1 spp (64 paths of 7e3: 0.2 s at
+    2e6 a second, under the 60 s the warning waits for), and volpath and prbvolpath at each bundled scene's own
+    film and sample count (fog.xml makes the most, 170 a path, 0.08 s at its 64x64 and 1 spp)."""
+    import mitsuba as mi
+
+    from rcq.analysis.collisions import render_estimate, render_warning
+    from rcq.io.scene import load_scene_with
+
+    vp = mi.load_dict({"type": "volpath"})
+    dense = load_scene_with(rcq.scenes.path("absorb.xml"), {"scale": "1e7", "res": "32"})
+    e64, e16 = render_estimate(dense, 64), render_estimate(dense, 16)
+    assert 3e3 < e64["per_path"] < 2e4, e64
+    assert e64["pixels"] == (32, 32) and e64["majorant"] == pytest.approx(1e7, rel=1e-6)
+    assert e16["total"] == pytest.approx(e64["total"] / 4, rel=1e-12)
+    assert e64["total"] <= e64["per_path"] * 32 * 32 * 64  # the film's mean counts the rays missing the box as 0
+    warning = render_warning(dense, vp, 64)
+    assert warning is not None and f"{e64['per_path']:.3g} null collisions a path" in warning
+    assert render_warning(dense, mi.load_dict({"type": "raycast"}), 64) is None
+    small = load_scene_with(rcq.scenes.path("absorb.xml"), {"scale": "1e7", "res": "8"})
+    assert render_warning(small, vp, 1) is None
+    for name in ("absorb", "demo", "fog", "iso", "layers", "mni", "scatter", "selfocc"):
+        scene = load_scene_with(rcq.scenes.path(f"{name}.xml"))
+        spp = scene.sensors()[0].sampler().sample_count()
+        for integrator in (vp, mi.load_dict({"type": "prbvolpath"})):
+            assert render_warning(scene, integrator, spp) is None, (name, integrator)
+    assert render_warning(dense, mi.load_dict({"type": "prbvolpath"}), 64).startswith("prbvolpath is expected")

@@ -90,3 +90,85 @@ def expected_null_collisions(scene, grids) -> np.ndarray:
     for g in grids:
         total += null_collisions_along(g, o, d)
     return total.reshape(H, W)
+
+
+#: null collisions a second assumed for the time a warning or refusal says (2 LLVM cores; a lower bound on the
+#: time: a loaded machine is slower)
+RATE = 2e6
+#: the most pixels whose rays :func:`render_estimate` follows (a 1920x1080 film's 2 million, each over up to
+#: 1024 steps, took minutes in numpy): an even subset of the film's pixels beyond it
+ESTIMATE_RAYS = 4096
+#: volpath-like integrators (Mitsuba's delta tracking against the global majorant)
+#: by Mitsuba's class_name (volpath, volpathmis) or, for a Python integrator, its class's name (prbvolpath,
+#: whose class_name is SamplingIntegrator)
+DELTA_TRACKERS = {"VolumetricPathIntegrator": "volpath", "VolpathMisIntegratorImpl": "volpathmis",
+                  "PRBVolpathIntegrator": "prbvolpath"}
+#: ``rcq render`` warns where volpath is expected to make more null collisions a path than this (the mean over
+#: the pixels whose rays meet a medium's box) and to spend over :data:`WARN_SECONDS` on them
+WARN_PER_PATH = 100.0
+WARN_SECONDS = 60.0
+
+
+def duration(seconds: float) -> str:
+    """``seconds`` in the largest unit it is at least two of (days, hours, minutes, seconds)."""
+    for unit, size in (("days", 86400.0), ("hours", 3600.0), ("minutes", 60.0)):
+        if seconds >= 2 * size:
+            return f"{seconds / size:.0f} {unit}"
+    return f"{seconds:.0f} s"
+
+
+def render_estimate(scene, spp: int, sensor: int = 0) -> dict | None:
+    """volpath's expected null collisions for one render of ``scene`` at ``spp``: ``{"per_path", "total",
+    "seconds", "majorant", "medium", "pixels"}``, the mean per path over the pixels whose centre rays meet a
+    medium's box (at most :data:`ESTIMATE_RAYS` of them followed, evenly spread); None where no medium is
+    heterogeneous (or the scene's media are not ones rcq reads)."""
+    import mitsuba as mi
+
+    try:
+        grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+    except Exception:  # noqa: BLE001 - no medium rcq reads: nothing to say
+        return None
+    grids = [g for g in grids if majorant(g) > 0]
+    if not grids:
+        return None
+    o, d, (H, W) = pixel_rays(scene, sensor)
+    o, d = (np.array(a) for a in np.broadcast_arrays(o, d))
+    pick = np.unique(np.linspace(0, o.shape[0] - 1, min(ESTIMATE_RAYS, o.shape[0])).round().astype(int))
+    o, d = o[pick], d[pick]
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    n = np.zeros(o.shape[0])
+    met = np.zeros(o.shape[0], bool)
+    for g in grids:
+        n += null_collisions_along(g, o, d)
+        t0, t1 = box_chords(g, o, d)
+        met |= t1 > t0
+    if not met.any():
+        return None
+    per_pixel = float(n.mean())  # over the film (0 where the rays miss every box)
+    total = per_pixel * W * H * int(spp)
+    dense = max(grids, key=majorant)
+    return {"per_path": float(n[met].mean()), "total": total, "seconds": total / RATE, "majorant": majorant(dense),
+            "medium": dense.shape_id or "(no id)", "scale": float(dense.scale), "pixels": (W, H), "spp": int(spp)}
+
+
+def render_warning(scene, integrator, spp: int, sensor: int = 0) -> str | None:
+    """What ``rcq render`` says before volpath (or prbvolpath) starts a render that :func:`render_estimate`
+    expects to spend over :data:`WARN_SECONDS` on null collisions, at over :data:`WARN_PER_PATH` a path; None
+    otherwise, and for other integrators (review78: absorb.xml at scale 1e7 with volpath, 32x32 at 64 spp,
+    started silently on 5e9 collisions)."""
+    name = DELTA_TRACKERS.get(integrator.class_name()) or DELTA_TRACKERS.get(type(integrator).__name__)
+    if name is None:
+        return None
+    est = render_estimate(scene, spp, sensor)
+    if est is None or est["per_path"] <= WARN_PER_PATH or est["seconds"] <= WARN_SECONDS:
+        return None
+    W, H = est["pixels"]
+    per_spp = est["seconds"] / max(est["spp"], 1)
+    return (f"{name} is expected to make {est['per_path']:.3g} null collisions a path (mean "
+            f"over the pixels that see a medium), {est['total']:.3g} at {W}x{H} and {est['spp']} spp: at "
+            f"{RATE / 1e6:g} million a second at least {duration(est['seconds'])} ({duration(per_spp)} a sample a "
+            f"pixel). The medium {est['medium']!r} has majorant {est['majorant']:.3g} "
+            f"(scale {est['scale']:g} x its largest sigma_t), a tentative collision every 1/majorant where it is "
+            "thinner. Faster: --integrator raycast (its cost does not grow with the density); a lower scale or "
+            "sigma_t (-D scale=..., if the scene has that default: a CT's attenuation per millimetre in a scene "
+            "in metres is 1000 times too large); or fewer samples (--spp N)")

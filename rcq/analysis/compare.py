@@ -57,6 +57,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.analysis.batches import render_batches
+from rcq.analysis.collisions import duration as _duration
 from rcq.analysis.offsets import describe as describe_offsets
 from rcq.analysis.offsets import offset_check
 from rcq.analysis.stats import agreement
@@ -1032,13 +1033,6 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
 NULL_COLLISIONS_REFUSED = 1000.0
 #: ... and above which it says volpath will be slow
 NULL_COLLISIONS_SLOW = 100.0
-
-
-def _duration(seconds: float) -> str:
-    for unit, size in (("days", 86400.0), ("hours", 3600.0), ("minutes", 60.0)):
-        if seconds >= 2 * size:
-            return f"{seconds / size:.0f} {unit}"
-    return f"{seconds:.0f} s"
 
 
 def volpath_paths(quick: bool, volpath_spp: int | None = None) -> int:
