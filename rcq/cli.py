@@ -558,7 +558,10 @@ def cmd_render(args) -> int:
     from rcq.analysis.collisions import render_warning
 
     # volpath on a dense medium: hours of null collisions, said before the render starts (review78)
-    dense = render_warning(scene, integrator, args.spp or sensor.sampler().sample_count(), index)
+    try:  # an estimate to warn by: a sensor it cannot trace (a radiancemeter's one ray) renders as before
+        dense = render_warning(scene, integrator, args.spp or sensor.sampler().sample_count(), index)
+    except Exception:  # noqa: BLE001
+        dense = None
     if dense:
         _warn(dense)
     t0 = time.perf_counter()

@@ -2,6 +2,7 @@
 volpath, a warning before ``rcq render`` starts volpath on a dense medium, a way to compare the media of a
 scene with a backdrop, and its report's lines said once."""
 
+import json
 import os
 import subprocess
 import sys
@@ -56,7 +57,11 @@ def test_dense_refusal_names_its_override_and_the_cheaper_volpath(tmp_path):
     assert "in compare's 9 paths a pixel" in text and "as --allow-slow-volpath asks" in text, text[-3000:]
     assert "volpath 6 x 1 spp" in text and "volpath  spp=1 " in text, text[-3000:]
     assert "volpath  spp=4 " not in text  # the speed rows' spp stop at --volpath-spp
-    assert os.path.isfile(out / "compare.json")
+    with open(out / "compare.json", encoding="utf-8") as fh:
+        report = json.load(fh)
+    assert report["volpath_samples"] == {"batches": 6, "spp": 1, "speed_spp": [1], "full_depth_spp": None,
+                                         "given": 1}
+    assert report["volpath_null_collisions"]["paths_per_pixel"] == 9
 
 
 def test_volpath_spp_counts_and_validation(tmp_path):
@@ -161,8 +166,6 @@ def test_media_only_compares_the_medium_in_front_of_a_backdrop(tmp_path):
     out, the report says so ("leave out 1 shape(s) ... 'backdrop' (Rectangle)", compare.json's media_only),
     and none of the 64 pixels the medium covers is left out of the agreement (without the flag all 64 would be:
     the refusal), which PASSes."""
-    import json
-
     scene = _backdrop(tmp_path)
     out = tmp_path / "out"
     proc, _ = _rcq(["compare", scene, "-o", str(out), "--quick", "--res", "8"], tmp_path)

@@ -838,6 +838,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                                              **({"media_only": True} if media_only else {})})}
 
     B_vp, spp_vp, spp_sweep, spp_full = volpath_counts(quick, volpath_spp)
+    result["volpath_samples"] = {"batches": B_vp, "spp": spp_vp, "speed_spp": list(spp_sweep),
+                                 "full_depth_spp": spp_full if scattering else None, "given": volpath_spp}
     f_sweep = F_SWEEP[:4] if quick else F_SWEEP
     steps = B_vp + 4 + 2 * (len(f_sweep) + len(spp_sweep)) + 2 + len(spp_sweep) + 1  # renders, references
     bar = bars.bar(steps, "compare")
