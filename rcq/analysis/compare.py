@@ -57,6 +57,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.analysis.batches import render_batches
+from rcq.analysis.collisions import duration as _duration
 from rcq.analysis.offsets import describe as describe_offsets
 from rcq.analysis.offsets import offset_check
 from rcq.analysis.stats import agreement
@@ -497,7 +498,7 @@ def pixel_correlation(rfilter, step: float = 1 / 512) -> tuple | None:
     return tuple(v / a[0] for v in a) if a[0] > 0 else None
 
 
-def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independent: bool):
+def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independent: bool, media_only: bool = False):
     """``(scene, line)``: the scene the agreement renders, and what compare says of it (None: nothing to say).
     A film whose reconstruction filter is wider than a box (Mitsuba's default ``gaussian``, radius 2; ``tent``,
     ``mitchell``, ...) splats each sample into the pixels within its radius: where volpath's escaping samples
@@ -512,7 +513,8 @@ def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independen
         return scene, None
     name = {"GaussianFilter": "gaussian", "TentFilter": "tent", "MitchellNetravaliFilter": "mitchell",
             "CatmullRomFilter": "catmullrom", "LanczosSincFilter": "lanczos"}.get(rf.class_name(), rf.class_name())
-    boxed = load_scene_with(scene_path, defines, size=res, independent_sampler=independent, box_filter=True)
+    boxed = load_scene_with(scene_path, defines, size=res, independent_sampler=independent, box_filter=True,
+                            media_only=media_only)
     if boxed.sensors()[0].film().rfilter().class_name() != "BoxFilter":
         return scene, (f"compare: the film's reconstruction filter ({name}, radius {float(rf.radius()):g} pixels) "
                        "is kept for the agreement (its film is not in the scene file to give a box filter): "
@@ -639,10 +641,15 @@ def time_to_reach(points, target: float, rates=None, monte_carlo: bool = True):
 
 
 def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = False, defines=None,
-                raycast_options=None, progress=print) -> dict:
+                raycast_options=None, progress=print, volpath_spp: int | None = None,
+                allow_slow_volpath: bool = False, media_only: bool = False) -> dict:
     """See the module docstring. ``raycast_options`` (dict) change the raycast
     of the agreement check, e.g. ``{"opacity_correction": False,
     "samples_per_voxel": 4.0}`` to show that the check catches a wrong one.
+    ``volpath_spp``: the spp of each of the agreement's volpath batches (default 64 with ``quick``, else 256),
+    the largest of the speed rows' spp (the sweep's counts up to it, or it alone) and half (a quarter without
+    ``quick``) of the unlimited-depth render's: volpath's cost, in proportion (:func:`volpath_paths`).
+    ``allow_slow_volpath``: run where volpath's null collisions would refuse it (:func:`dense_medium_check`).
     The files land in ``out_dir`` together at the end (:func:`rcq.io.images.staged`): an interrupted
     compare leaves an earlier one's files there whole."""
     from rcq.analysis import progress as bars
@@ -650,16 +657,43 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     # catch_warnings: the filter _compare adds (its one line about undrawn shapes) ends with the run
     with io.staged(out_dir) as put, bars.closing(), warnings.catch_warnings():
         return _compare(scene_path, put, res=res, quick=quick, defines=defines, raycast_options=raycast_options,
-                        progress=progress)
+                        progress=progress, volpath_spp=volpath_spp, allow_slow=allow_slow_volpath,
+                        media_only=media_only)
 
 
-def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_options, progress) -> dict:
+def check_volpath_spp(volpath_spp) -> None:
+    """``volpath_spp`` is None or a whole number of at least 1 (an OptionError naming it otherwise)."""
+    if volpath_spp is None:
+        return
+    if isinstance(volpath_spp, bool) or not isinstance(volpath_spp, (int, np.integer)) or volpath_spp < 1:
+        raise OptionError(f"compare: volpath_spp (--volpath-spp) must be a whole number of at least 1, volpath's "
+                          f"samples per pixel in each of the agreement's batches (got {volpath_spp!r})")
+
+
+def volpath_counts(quick: bool, volpath_spp: int | None = None) -> tuple:
+    """``(batches, spp, sweep, full_spp)``: the agreement's volpath batches and their spp, the speed rows' spp
+    and the unlimited-depth render's spp, with ``volpath_spp`` in place of the batches' 64 (``quick``) or 256."""
+    B, spp = (6, 64) if quick else (8, 256)
+    sweep = SPP_SWEEP[:3] if quick else SPP_SWEEP
+    if volpath_spp is not None:
+        spp = int(volpath_spp)
+        sweep = tuple(s for s in sweep if s < spp) + (spp,)
+    return B, spp, sweep, spp * (2 if quick else 4)
+
+
+def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_options, progress,
+             volpath_spp=None, allow_slow=False, media_only=False) -> dict:
     from rcq.analysis import progress as bars
     from rcq.analysis.plots import speed_vs_error_plot, t_image_plot
     from rcq.analysis.provenance import render_key
 
+    check_volpath_spp(volpath_spp)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     scene = load_scene_with(scene_path, defines, size=res)  # the film set directly where no res default
+    dropped = media_only_scene_check(scene, scene_path, defines, res) if media_only else None
+    if media_only:
+        scene = load_scene_with(scene_path, defines, size=res, media_only=True)
+        progress(media_only_line(dropped))
     sampler = scene.sensors()[0].sampler().class_name() if scene.sensors() else "IndependentSampler"
     independent = sampler != "IndependentSampler"
     if independent:
@@ -669,7 +703,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         # with a stratified sampler: volpath's image mean 0.6136 +- 0.0006 against the exact 0.6068; 0.6068
         # with independent), so compare failed on volpath's error. Every render here takes the independent
         # sampler at the scene's sample count: the same expectation (pixel filter and all) for both renderers.
-        scene = load_scene_with(scene_path, defines, size=res, independent_sampler=True)
+        scene = load_scene_with(scene_path, defines, size=res, independent_sampler=True, media_only=media_only)
         kept = scene.sensors()[0].sampler().class_name()
         progress(f"compare: the sensor's sampler ({sampler}) replaced by an independent one for every render "
                  "here: volpath is biased under samplers whose dimensions are correlated (Mitsuba 3.9.1's "
@@ -693,7 +727,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         raise OptionError(f"{exc}. --raycast tf={raycast_options['tf']} sets the agreement check's raycast "
                           "only (the speed rows sweep f on the scene's own): set tf in the scene file (its "
                           "<string name=\"tf\" value=\"none\"/>, without the tf_* and shading options)") from None
-    agree_scene, filter_line = box_filter_scene(scene, scene_path, defines, res, independent)
+    agree_scene, filter_line = box_filter_scene(scene, scene_path, defines, res, independent, media_only)
     if filter_line:
         progress(filter_line)
     to_rgb = film_srgb(scene)  # an xyz film's X, Y, Z as linear sRGB: every number and FLIP below in sRGB
@@ -740,7 +774,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         raise OptionError(f"compare: no medium has any extinction ({said}): raycast and volpath both render the "
                           "environment exactly, and the test would PASS on 0 values whatever raycast does; give "
                           "the medium a positive scale and sigma_t")
-    nulls = dense_medium_check(scene, grids, mask, quick, progress)
+    nulls = dense_medium_check(scene, grids, mask, quick, progress, volpath_spp=volpath_spp, allow=allow_slow)
     outside = sensor_medium_outside(scene)
     sensor = scene.sensors()[0]
     if outside is not None and sensor.get_medium().is_homogeneous():  # no agreement to test: different scenes
@@ -778,14 +812,16 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
             + ("the environment's, from some directions" if scene.environment() is not None else
                "shadow rays from the medium to a light meet them")
             + "), in pixels throughout the medium: the two render different scenes and compare would FAIL "
-            "whatever raycast does; remove them from the scene (or a copy of it) to compare the medium")
+            "whatever raycast does; remove them from the scene (or a copy of it) to compare the medium, or add "
+            "--media-only (both renders leave out the shapes that are no medium's boundary)")
     undrawn, undrawn_names = undrawn_pixels(agree_scene) if undrawn_all else (np.zeros_like(mask), [])
     undrawn_own = undrawn if agree_scene is scene or not undrawn_all else undrawn_pixels(scene)[0]
     if undrawn.any() and not (mask & ~escapes & ~undrawn).any():
         raise OptionError(
             f"compare: every pixel that sees a medium also sees a shape raycast does not draw "
             f"({', '.join(map(repr, undrawn_names))}; volpath draws it), so nothing would be tested; remove it "
-            "from the scene (or a copy of it) to compare the medium")
+            "from the scene (or a copy of it) to compare the medium, or add --media-only (both renders leave out "
+            "the shapes that are no medium's boundary, a backdrop with them)")
     max_depth = 2 if scattering else -1
     hide = bool(probe.renderer.options.hide_emitters)  # volpath leaves the sky out too
     volpath = mi.load_dict({"type": "volpath", "max_depth": max_depth, "hide_emitters": hide})
@@ -795,12 +831,16 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                     "volpath_max_depth": max_depth,
                     "sampler": scene.sensors()[0].sampler().class_name(), "scene_sampler": sampler,
                     "colour_space": colour_space(scene), "volpath_null_collisions": nulls,
+                    **({"media_only": {"dropped": dropped}} if media_only else {}),
                     "key": render_key(scene_path, scene, defines, integrator=probe,
-                                      extra={"quick": quick, "volpath": str(volpath)})}
+                                      extra={"quick": quick, "volpath": str(volpath),
+                                             **({"volpath_spp": volpath_spp} if volpath_spp else {}),
+                                             **({"media_only": True} if media_only else {})})}
 
-    B_vp, spp_vp = (6, 64) if quick else (8, 256)
+    B_vp, spp_vp, spp_sweep, spp_full = volpath_counts(quick, volpath_spp)
+    result["volpath_samples"] = {"batches": B_vp, "spp": spp_vp, "speed_spp": list(spp_sweep),
+                                 "full_depth_spp": spp_full if scattering else None, "given": volpath_spp}
     f_sweep = F_SWEEP[:4] if quick else F_SWEEP
-    spp_sweep = SPP_SWEEP[:3] if quick else SPP_SWEEP
     steps = B_vp + 4 + 2 * (len(f_sweep) + len(spp_sweep)) + 2 + len(spp_sweep) + 1  # renders, references
     bar = bars.bar(steps, "compare")
     tick = lambda: bar.update(1)  # noqa: E731
@@ -966,7 +1006,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     if scattering:
         full = io.colour(to_rgb(render(agree_scene, integrator=mi.load_dict({"type": "volpath", "max_depth": -1,
                                                                        "hide_emitters": hide}),
-                                       spp=spp_vp * (2 if quick else 4), seed=77)))  # an rgba film's alpha: no light
+                                       spp=spp_full, seed=77)))  # an rgba film's alpha: no light
         tick()
         single = vp.mean(axis=0)  # render_batches' RGB
         result["multiple_scattering"] = {
@@ -997,33 +1037,29 @@ NULL_COLLISIONS_REFUSED = 1000.0
 NULL_COLLISIONS_SLOW = 100.0
 
 
-def _duration(seconds: float) -> str:
-    for unit, size in (("days", 86400.0), ("hours", 3600.0), ("minutes", 60.0)):
-        if seconds >= 2 * size:
-            return f"{seconds / size:.0f} {unit}"
-    return f"{seconds:.0f} s"
-
-
-def volpath_paths(quick: bool) -> int:
+def volpath_paths(quick: bool, volpath_spp: int | None = None) -> int:
     """The volpath paths compare traces per pixel: the agreement's batches, the speed rows' spp, and the
-    unlimited-depth render of a scattering medium (at most)."""
-    B, spp = (6, 64) if quick else (8, 256)
-    return B * spp + sum(SPP_SWEEP[:3] if quick else SPP_SWEEP) + spp * (2 if quick else 4)
+    unlimited-depth render of a scattering medium (at most); :func:`volpath_counts`."""
+    B, spp, sweep, full = volpath_counts(quick, volpath_spp)
+    return B * spp + sum(sweep) + full
 
 
-def dense_medium_check(scene, grids, mask, quick: bool, progress) -> dict:
+def dense_medium_check(scene, grids, mask, quick: bool, progress, volpath_spp: int | None = None,
+                       allow: bool = False) -> dict:
     """volpath's expected null collisions per path (:mod:`rcq.analysis.collisions`), said where many and
     refused (an OptionError, before anything is rendered) where absurd: the mean over the medium's pixels
     above :data:`NULL_COLLISIONS_REFUSED`. Each null collision is a lookup of the grid in a kernel that Dr.Jit
     runs to its end: absorb.xml at scale 1e7 (1.05e4 a path, up to 1.0e6) ran 80 s past a SIGTERM at 8x8
-    --quick, and would take hours at compare's 48x48 (review73)."""
+    --quick, and would take hours at compare's 48x48 (review73). ``allow`` (``--allow-slow-volpath``): said, not
+    refused; ``volpath_spp`` (``--volpath-spp``) lowers the paths a pixel (review78: the refusal had no way
+    past it, nor a way to make volpath's part cheaper)."""
     from rcq.analysis.collisions import expected_null_collisions, majorant
 
     n = expected_null_collisions(scene, grids)
     seen = n[mask] if mask.shape == n.shape else n.ravel()
     mean = float(seen.mean()) if seen.size else 0.0
     peak = float(n.max(initial=0.0))
-    paths = volpath_paths(quick)
+    paths = volpath_paths(quick, volpath_spp)
     total = float(n.sum()) * paths
     out = {"mean_per_path": mean, "max_per_path": peak, "paths_per_pixel": paths, "total": total}
     if mean <= NULL_COLLISIONS_SLOW:
@@ -1037,15 +1073,22 @@ def dense_medium_check(scene, grids, mask, quick: bool, progress) -> dict:
             f"{dense.shape_id or '(no id)'!r} has majorant {mu:.3g} (scale {dense.scale:g} x largest sigma_t "
             f"{float(np.max(dense.data, initial=0.0)):g}) over a box {diagonal:.3g} across, and a path makes a "
             "tentative collision every 1/majorant where the medium is thinner than that")
-    if mean > NULL_COLLISIONS_REFUSED:
+    one = float(n.sum()) * volpath_paths(quick, 1)
+    if mean > NULL_COLLISIONS_REFUSED and not allow:
         raise OptionError(
             f"compare: {what}; at 2 million a second (2 LLVM cores) that is at least {_duration(total / 2e6)} of "
-            "kernels that Dr.Jit cannot stop midway. Lower the "
+            "kernels that Dr.Jit cannot stop midway. To run it anyway add --allow-slow-volpath, with "
+            f"--volpath-spp N for fewer volpath samples (--volpath-spp 1: {volpath_paths(quick, 1)} paths a pixel, "
+            f"at least {_duration(one / 2e6)}; a test of fewer samples has a wider floor). Or lower the "
             f"medium's scale or its sigma_t (a CT's attenuation per millimetre in a scene in metres is 1000 "
             f"times too large; the bundled absorb.xml makes 6.5 a path, the limit is {NULL_COLLISIONS_REFUSED:g}), "
             "or render raycast alone (rcq render / rcq sweep: its cost does not grow with the density); a volpath "
             "image by itself at low spp: rcq render SCENE -D integrator=volpath --spp 4 (one render; Ctrl-C stops it)")
-    progress(f"NOTE: {what}: its renders will be slow")
+    if mean > NULL_COLLISIONS_REFUSED:
+        progress(f"NOTE: {what}: at 2 million a second at least {_duration(total / 2e6)} of volpath renders "
+                 "(run on, as --allow-slow-volpath asks)")
+    else:
+        progress(f"NOTE: {what}: its renders will be slow")
     return out
 
 
@@ -1076,22 +1119,43 @@ def json_safe(value):
     return value
 
 
-def format_table(result: dict) -> str:
-    lines = [f"{'method':8s} {'setting':9s} {'seconds':>8s} {'compile':>8s} {'RMSE':>9s} {'max':>9s} "
-             f"{'PSNR':>7s} {'FLIP':>7s} {'RMSE(med)':>9s}"]
-    for r in result["rows"]:
-        flip = "-" if r["flip"] is None else f"{r['flip']:.4f}"
-        med = "-" if r.get("rmse_medium") is None else f"{r['rmse_medium']:.2e}"
-        lines.append(f"{r['method']:8s} {r['setting']:9s} {r['seconds']:8.3f} {r['compile_s']:8.3f} "
-                     f"{r['rmse']:9.2e} {r['max_abs']:9.2e} {r['psnr_db']:7.1f} {flip:>7s} {med:>9s}")
+def media_only_scene_check(scene, scene_path: str, defines: dict, res: int) -> list[str]:
+    """``--media-only``: the shapes the scene's renders leave out (:func:`rcq.volume.grid.undrawn_shapes` of the
+    scene as it is), refused where some stay (in an included file, a shape group) or where no light is left (a
+    backdrop area light the only one: both images would be 0 and the test pass whatever raycast does)."""
+    dropped = undrawn_shapes(scene)
+    kept = load_scene_with(scene_path, defines, size=res, media_only=True)
+    left = undrawn_shapes(kept)
+    if left:
+        raise OptionError(f"compare: --media-only left in {len(left)} shape(s) that are no medium's boundary "
+                          f"({', '.join(left[:6])}): they are not top-level <shape>s of the scene file (an "
+                          "included file or a shape group); remove them from a copy of the scene")
+    if dropped and not kept.emitters():
+        raise OptionError(f"compare: --media-only leaves out {', '.join(dropped[:6])}, the scene's only light: "
+                          "both renders would be 0 and the test pass whatever raycast does; give a copy of the "
+                          "scene another emitter (e.g. <emitter type=\"constant\"/>)")
+    return dropped
+
+
+def media_only_line(dropped: list[str]) -> str:
+    if not dropped:
+        return "compare: --media-only: every shape of the scene is a medium's boundary (or invisible): none left out"
+    return (f"compare: --media-only: both renders (volpath's and raycast's, every row) leave out {len(dropped)} "
+            f"shape(s) that are no medium's boundary, with the area lights among them ({', '.join(dropped[:6])}"
+            f"{' ...' if len(dropped) > 6 else ''}): what is compared is the media alone, not the scene")
+
+
+def note_lines(result: dict) -> list[str]:
+    """The lines of the report that :func:`run_compare` also says as progress, as they were said."""
+    lines = []
+    if "media_only" in result:
+        lines.append(media_only_line(result["media_only"]["dropped"]))
     if result.get("scene_raycast_options"):
         own = result["scene_raycast_options"]
         lines.append(f"raycast's rows: the scene's options ({', '.join(f'{k}={v!r}' for k, v in own.items())}) at "
                      "each f, against the same at f=64")
     if "medium_pixels" in result:
         lines.append(coverage_line(result["medium_pixels"]))
-    if "XYZ" in result.get("colour_space", ""):
-        lines.append(f"errors and FLIP in {result['colour_space']}")
     if result.get("raycast_monte_carlo"):
         lines.append(monte_carlo_line(result["raycast_rows"]["env_samples"], result["raycast_rows"]["spp"]))
     if "environment_scattering" in result:
@@ -1102,6 +1166,24 @@ def format_table(result: dict) -> str:
         lines.append(describe_offsets(result["offsets"]))
     if "volpath_reference" in result:
         lines.append(volpath_reference_line(result["volpath_reference"]))
+    return lines
+
+
+def format_table(result: dict, notes: bool = True) -> str:
+    """The speed rows and times to an RMSE; ``notes``: with the lines compare says as progress too (the
+    offsets, the coverage, the volpath rows' reference, ...). ``rcq compare`` prints them once: as progress,
+    or (``--quiet``, no progress) here (review78: both, so each came twice)."""
+    lines = [f"{'method':8s} {'setting':9s} {'seconds':>8s} {'compile':>8s} {'RMSE':>9s} {'max':>9s} "
+             f"{'PSNR':>7s} {'FLIP':>7s} {'RMSE(med)':>9s}"]
+    for r in result["rows"]:
+        flip = "-" if r["flip"] is None else f"{r['flip']:.4f}"
+        med = "-" if r.get("rmse_medium") is None else f"{r['rmse_medium']:.2e}"
+        lines.append(f"{r['method']:8s} {r['setting']:9s} {r['seconds']:8.3f} {r['compile_s']:8.3f} "
+                     f"{r['rmse']:9.2e} {r['max_abs']:9.2e} {r['psnr_db']:7.1f} {flip:>7s} {med:>9s}")
+    if "XYZ" in result.get("colour_space", ""):
+        lines.append(f"errors and FLIP in {result['colour_space']}")
+    if notes:
+        lines += note_lines(result)
     for target, e in result["time_to_rmse"].items():
         lines.append(f"time to RMSE {target}: raycast {e['raycast'][0]:.3g} s ({e['raycast'][1]}), "
                      f"volpath {e['volpath'][0]:.3g} s ({e['volpath'][1]}): ratio {e['ratio']:.3g}")
