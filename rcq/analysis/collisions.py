@@ -22,6 +22,8 @@ bound.
 
 from __future__ import annotations
 
+import warnings
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -159,7 +161,9 @@ def render_warning(scene, integrator, spp: int, sensor: int = 0) -> str | None:
     name = DELTA_TRACKERS.get(integrator.class_name()) or DELTA_TRACKERS.get(type(integrator).__name__)
     if name is None:
         return None
-    est = render_estimate(scene, spp, sensor)
+    with warnings.catch_warnings():  # the estimate reads the media as raycast does: its warnings are not volpath's
+        warnings.simplefilter("ignore")
+        est = render_estimate(scene, spp, sensor)
     if est is None or est["per_path"] <= WARN_PER_PATH or est["seconds"] <= WARN_SECONDS:
         return None
     W, H = est["pixels"]
