@@ -473,6 +473,40 @@ def _asks_half(path: str, defines: dict) -> bool:
         return False
 
 
+def _refuse_unit_without_correction(scene, renderer, opts: dict) -> None:
+    """``--raycast opacity_correction=false`` on an XML scene that gives ``opacity_unit_distance`` itself (the
+    scene ``rcq scene`` writes for a scan whose one-voxel axes it doubles, or a preset's unit): refused naming the
+    exact ``--raycast`` flags that render it as ``rcq render`` of the scan does (review80: it was refused with
+    "leave one of them at its default", of a unit the user never set)."""
+    from rcq.errors import OptionError
+    from rcq.options import BY_NAME, coerce
+
+    u = renderer.options.opacity_unit_distance
+    if u <= 0 or "opacity_unit_distance" in opts or str(opts.get("opacity_correction", "true")).lower() not in (
+            "false", "0"):
+        return
+    try:
+        h = renderer.grid(scene).voxel_length
+        f = coerce(BY_NAME["samples_per_voxel"], opts.get("samples_per_voxel", renderer.options.samples_per_voxel))
+    except Exception:  # noqa: BLE001 - no grid, or a bad samples_per_voxel: the option's own check names it
+        return
+    lo = BY_NAME["samples_per_voxel"].lo
+    add = "--raycast opacity_unit_distance=0"
+    if h < u * (1 - 1e-6):  # samples u/f apart, each its TF opacity: samples_per_voxel f*h/u of this grid
+        g = f * h / u
+        add += (f" --raycast samples_per_voxel={g:.6g} (each sample its TF opacity, the samples {u:g}/{f:g} apart "
+                f"as in rcq render of the scan itself; this grid's voxel is {h:.6g}, and opacity_unit_distance=0 "
+                f"alone puts them {h:.6g}/{f:g} apart, more opaque)" if g >= lo else
+                f" --raycast samples_per_voxel={lo * u / h:.6g} or more (samples_per_voxel={f:g} would be "
+                f"{g:.6g} of this grid's {h:.6g} voxel to keep the samples {u:g}/{f:g} apart, below raycast's "
+                f"{lo:g})")
+    else:
+        add += f" (each sample its TF opacity, the samples this grid's voxel {h:.6g}/{f:g} apart)"
+    raise OptionError(f"--raycast opacity_correction=false: this scene gives opacity_unit_distance={u:g} (its "
+                      "transfer function's opacities per that length), and opacity_correction=false gives every "
+                      f"sample its TF opacity whatever its length: add {add}")
+
+
 def cmd_render(args) -> int:
     from rcq.errors import OptionError
     from rcq.io import images as io
@@ -536,6 +570,7 @@ def cmd_render(args) -> int:
             raise OptionError(f"--raycast sets options of the raycast integrator; this scene's integrator is "
                               f"{integrator_name(integrator)}: add --integrator raycast to render it with raycast "
                               "instead")
+        _refuse_unit_without_correction(scene, renderer, opts)
         renderer.set_options(**opts)
     index = args.sensor or 0
     if index >= len(scene.sensors()):

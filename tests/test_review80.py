@@ -1,0 +1,61 @@
+"""review80: small follow-ups of earlier reviews (the CLI run as a user runs it, in a subprocess)."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _rcq(*args, cwd=None):
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    p = subprocess.run([sys.executable, "-m", "rcq", *map(str, args)], capture_output=True, text=True, env=env,
+                       cwd=cwd, timeout=120)
+    return p.returncode, p.stdout, p.stderr
+
+
+def _exr(path):
+    import OpenEXR
+
+    return np.array(next(iter(OpenEXR.File(str(path)).channels().values())).pixels, dtype=np.float64)
+
+
+def test_written_scene_of_a_doubled_scan_without_opacity_correction_names_the_flags(tmp_path):
+    """A rotated 1 x 1 x 12 NIfTI (1.5 x 2 x 2.5 mm voxels; review69 writes its two one-voxel axes as two
+    voxels, the written grid's h 0.75 mm, and pins opacity_unit_distance=1.5, the scan's own voxel), ``rcq scene
+    line.nii -o s/scene.xml --preset mr-generic --res 16`` then ``rcq render s/scene.xml --raycast
+    opacity_correction=false``.
+
+    Before: "raycast: 'opacity_unit_distance' is the length ...: leave one of them at its default", of a unit
+    the user never set, while ``rcq render line.nii --raycast opacity_correction=false`` renders (review74:
+    samples 1.5 mm apart). Now the refusal names ``--raycast opacity_unit_distance=0 --raycast
+    samples_per_voxel=0.5`` (the scene's f = 1 times h/u = 0.75/1.5), and with them the written scene renders
+    the scan path's image: mean 0.0033717 both (equal within 1e-6 relative); opacity_unit_distance=0 alone
+    (0.75 mm apart) is more opaque by more than 20 % (review74's +29 %)."""
+    import nibabel as nib
+
+    from tests.test_review69 import _affine
+
+    d = np.linspace(10, 100, 12).reshape(1, 1, 12).astype(np.float32)
+    nib.Nifti1Image(d, _affine((1, 1, 12))).to_filename(tmp_path / "line.nii")
+    xml = tmp_path / "s" / "scene.xml"
+    rc, _, err = _rcq("scene", tmp_path / "line.nii", "-o", xml, "--preset", "mr-generic", "--res", 16)
+    assert rc == 0, err
+    rc, _, err = _rcq("render", xml, "-o", tmp_path / "x.exr", "-q", "--raycast", "opacity_correction=false")
+    assert rc == 2 and "add --raycast opacity_unit_distance=0 --raycast samples_per_voxel=0.5 " in err, err
+    assert "opacity_unit_distance=1.5" in err, err
+    rc, _, err = _rcq("render", xml, "-o", tmp_path / "a.exr", "-q", "--raycast", "opacity_correction=false",
+                      "--raycast", "opacity_unit_distance=0", "--raycast", "samples_per_voxel=0.5")
+    assert rc == 0, err
+    rc, _, err = _rcq("render", tmp_path / "line.nii", "-o", tmp_path / "b.exr", "-q", "--preset", "mr-generic",
+                      "--res", 16, "--raycast", "opacity_correction=false")
+    assert rc == 0, err
+    rc, _, err = _rcq("render", xml, "-o", tmp_path / "c.exr", "-q", "--raycast", "opacity_correction=false",
+                      "--raycast", "opacity_unit_distance=0")
+    assert rc == 0, err
+    a, b, c = (_exr(tmp_path / f"{n}.exr") for n in "abc")
+    assert a.shape == b.shape == (16, 16, 4)
+    assert b[..., 3].mean() > 1e-3  # the line is seen
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    assert c[..., 3].mean() > 1.2 * b[..., 3].mean()
