@@ -406,7 +406,26 @@ def _raycast(args, scene_file: str | None = None) -> dict:
             raise OptionError(f"--raycast {', '.join(map(repr, defaults))}: not a raycast option but a <default> "
                               f"of {os.path.basename(scene_file)!r}: fill it with "
                               + " ".join(f"-D {k}={given[k]}" for k in defaults))
+    _check_raycast(opts, given)
     return opts
+
+
+def _check_raycast(opts: dict, given: dict) -> None:
+    """Each ``--raycast`` name and value checked on its own, a refusal naming the flag (review80: ``rcq compare
+    --raycast bogus=1`` and ``samples_per_voxel=1000`` said "raycast: ..." without the flag that gave them)."""
+    from rcq.errors import OptionError
+    from rcq.options import BY_NAME, RaycastOptions, coerce
+
+    for k, v in opts.items():
+        try:
+            if k in BY_NAME:
+                coerce(BY_NAME[k], v)
+            else:
+                RaycastOptions(**{k: v})  # its refusal of an unknown name, with its hints
+        except OptionError as exc:
+            msg = str(exc)
+            msg = msg[len("raycast: "):] if msg.startswith("raycast: ") else msg
+            raise OptionError(f"--raycast {k}={given[k]}: {msg}") from None
 
 
 def _numbers(flag: str, text: str, counts) -> list[float]:

@@ -30,7 +30,8 @@ def test_the_termination_range_printed_is_the_one_enforced(capsys):
     assert RaycastOptions(termination=0.999).termination == pytest.approx(0.999)
     rc = cli.main(["render", "demo", "-D", "res=8", "--raycast", "termination=1", "-o", "/nonexistent/x.exr"])
     err = capsys.readouterr().err
-    assert rc == 2 and err.startswith("rcq: error: raycast: 'termination' must lie in [0, 1) (got 1.0)"), err
+    assert rc == 2 and err.startswith("rcq: error: --raycast termination=1: 'termination' must lie in [0, 1) "
+                                      "(got 1.0)"), err
     # every other numeric option takes both ends of the range the table prints (a TF or a mode where needed)
     window = {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.4}
     needs = {"tf_alpha": window, "tf_color": window, "tf_outside_color": window,
@@ -124,8 +125,8 @@ def test_a_window_tfs_colours_have_their_range_in_the_table_and_the_option_named
     assert "(> 0)" in table.split("| `tf_radius` |", 1)[1].split("\n", 1)[0]
     rc = cli.main(["render", "iso", "-D", "res=8", "--raycast", "tf_color=2,0,0", "-o", "/nonexistent/x.exr"])
     err = capsys.readouterr().err
-    assert rc == 2 and err.startswith("rcq: error: raycast: 'tf_color' must be one or three numbers in [0, 1] "
-                                      "(got '2,0,0')"), err
+    assert rc == 2 and err.startswith("rcq: error: --raycast tf_color=2,0,0: 'tf_color' must be one or three "
+                                      "numbers in [0, 1] (got '2,0,0')"), err
     with pytest.raises(OptionError, match="'tf_outside_color' must be one or three numbers in"):
         RaycastOptions(tf="window", tf_lo=0.2, tf_hi=0.4, tf_outside_color=-0.5)
 

@@ -59,3 +59,22 @@ def test_written_scene_of_a_doubled_scan_without_opacity_correction_names_the_fl
     assert b[..., 3].mean() > 1e-3  # the line is seen
     np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     assert c[..., 3].mean() > 1.2 * b[..., 3].mean()
+
+
+def test_compare_raycast_errors_name_the_flag(tmp_path):
+    """``rcq compare absorb -o DIR --quick --raycast bogus=1`` (and ``samples_per_voxel=1000``,
+    ``opacity_correction=maybe``; ``rcq render demo --raycast samples_per_voxel=1000`` the same).
+
+    Before: "raycast: unknown option(s) 'bogus'; known: ...", "raycast: 'samples_per_voxel' must lie in
+    [0.5, 64] (got 1000.0)", "raycast: 'opacity_correction' must be true or false (got 'maybe')": the flag
+    that gave them left out. Now each starts "--raycast NAME=VALUE: " (refused before anything renders: no
+    output folder written)."""
+    cases = {"bogus=1": "unknown option(s) 'bogus'; known: ",
+             "samples_per_voxel=1000": "'samples_per_voxel' must lie in [0.5, 64] (got 1000.0)",
+             "opacity_correction=maybe": "'opacity_correction' must be true or false (got 'maybe')"}
+    for given, says in cases.items():
+        rc, _, err = _rcq("compare", "absorb", "-o", tmp_path / "cmp", "--quick", "-q", "--raycast", given)
+        assert rc == 2 and err.startswith(f"rcq: error: --raycast {given}: {says}"), (given, err)
+        assert not (tmp_path / "cmp").exists()
+    rc, _, err = _rcq("render", "demo", "-o", tmp_path / "x.png", "-q", "--raycast", "samples_per_voxel=1000")
+    assert rc == 2 and err.startswith("rcq: error: --raycast samples_per_voxel=1000: 'samples_per_voxel' must"), err
