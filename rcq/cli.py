@@ -387,6 +387,14 @@ def _scan_options(args) -> dict:
     if getattr(args, "spp", None):
         kw["spp"] = args.spp
     if args.samples_per_voxel is not None:
+        from rcq.errors import OptionError
+        from rcq.options import BY_NAME, coerce
+
+        try:  # named by its flag (review80: "raycast: 'samples_per_voxel' must be finite (got inf)")
+            coerce(BY_NAME["samples_per_voxel"], args.samples_per_voxel)
+        except OptionError as exc:
+            raise OptionError(f"--samples-per-voxel {args.samples_per_voxel:g}: "
+                              + str(exc).removeprefix("raycast: ")) from None
         kw["samples_per_voxel"] = args.samples_per_voxel
     return kw
 

@@ -104,7 +104,7 @@ def test_fitting_only_colour_leaves_the_opacities_as_the_scene_has_them(target):
     (["demo", "{tgt}", "--fit", ""], "nothing to fit"),
     (["demo", "{tgt}", "--fit", "color,beta"], "cannot fit 'beta'; these can be fitted: color, alpha"),
     (["absorb", "{tgt}"], "raycast in physical mode (no TF)"),
-    (["demo", "{tgt}", "--lr", "-1"], "the learning rate (--lr) must be a positive number"),
+    (["demo", "{tgt}", "--lr", "-1"], "the learning rate (--lr) must be a finite number > 0"),
     (["demo", "{tgt}", "--poses", "nowhere.json"], "--poses file 'nowhere.json' does not exist"),
     (["demo", "{tgt}", "--start", "1,2,3"], "--start must be 'flat', 'scene' or COLOR,OPACITY (two numbers"),
     # raycast's own refusal, from inside mi.render's differentiable operation, still one line

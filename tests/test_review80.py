@@ -78,3 +78,35 @@ def test_compare_raycast_errors_name_the_flag(tmp_path):
         assert not (tmp_path / "cmp").exists()
     rc, _, err = _rcq("render", "demo", "-o", tmp_path / "x.png", "-q", "--raycast", "samples_per_voxel=1000")
     assert rc == 2 and err.startswith("rcq: error: --raycast samples_per_voxel=1000: 'samples_per_voxel' must"), err
+
+
+def test_non_finite_float_flags_are_called_not_finite(tmp_path):
+    """``rcq fit demo t.exr -D res=8 --lr inf`` (and ``nan``); a scan's ``rcq render line.nii --azimuth inf``,
+    ``--elevation nan``, ``--samples-per-voxel inf``.
+
+    Before: "the learning rate (--lr) must be a positive number (got inf)", of a positive number; "'elevation'
+    must lie in [-90, 90] and both angles be finite (got inf, 0.0)" for the azimuth; "raycast:
+    'samples_per_voxel' must be finite (got inf)" without its flag. Now "must be a finite number > 0 (got inf)",
+    "'azimuth' (--azimuth) must be a finite number of degrees (got inf)", "'elevation' (--elevation) must be a
+    finite number of degrees in [-90, 90] (got nan)", "--samples-per-voxel inf: 'samples_per_voxel' must be
+    finite". (bits and precision already said so: review74; sweep has no float flags of its own.)"""
+    import nibabel as nib
+
+    rc, _, err = _rcq("render", "demo", "-o", tmp_path / "t.exr", "-q", "-D", "res=8")
+    assert rc == 0, err
+    for lr in ("inf", "nan"):
+        rc, _, err = _rcq("fit", "demo", tmp_path / "t.exr", "-D", "res=8", "-o", tmp_path / "fo", "-q",
+                          "--iterations", 1, "--lr", lr)
+        assert rc == 2 and f"the learning rate (--lr) must be a finite number > 0 (got {lr})" in err, err
+    nib.Nifti1Image(np.linspace(0, 100, 64, dtype=np.float32).reshape(4, 4, 4), np.eye(4)).to_filename(
+        tmp_path / "c.nii")
+    cases = {("--azimuth", "inf"): "'azimuth' (--azimuth) must be a finite number of degrees (got inf)",
+             ("--elevation", "nan"): "'elevation' (--elevation) must be a finite number of degrees in [-90, 90] "
+                                     "(got nan)",
+             ("--samples-per-voxel", "inf"): "--samples-per-voxel inf: 'samples_per_voxel' must be finite (got inf)"}
+    for flag, says in cases.items():
+        rc, _, err = _rcq("render", tmp_path / "c.nii", "-o", tmp_path / "r.png", "-q", "--res", 8, *flag)
+        assert rc == 2 and says in err, (flag, err)
+    rc, _, err = _rcq("render", tmp_path / "c.nii", "-o", tmp_path / "r.png", "-q", "--res", 8, "--azimuth", 30,
+                      "--elevation", -90, "--samples-per-voxel", 0.5)
+    assert rc == 0, err  # the ends of the ranges are taken

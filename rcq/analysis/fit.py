@@ -559,7 +559,7 @@ def fit_parameters(scene, targets, keys, *, sensors=None, iterations: int = 50, 
     if iterations < 1:
         raise OptionError(f"fit: 'iterations' must be at least 1 (got {iterations})")
     if not (lr > 0 and math.isfinite(lr)):
-        raise OptionError(f"fit: the learning rate (--lr) must be a positive number (got {lr})")
+        raise OptionError(f"fit: the learning rate (--lr) must be a finite number > 0 (got {lr})")
     if step not in ("iteration", "view"):
         raise OptionError(f"fit: 'step' must be 'iteration' or 'view' (got {step!r})")
     if isinstance(targets, (str, bytes, os.PathLike)):  # len() of a path counted its characters as images

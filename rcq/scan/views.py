@@ -49,8 +49,10 @@ def view_angles(view: str | None = None, azimuth: float | None = None,
         raise OptionError(f"'view' must be one of {', '.join(VIEWS)} (got {view!r})")
     az = az if azimuth is None else float(azimuth)
     el = el if elevation is None else float(elevation)
-    if not (math.isfinite(az) and math.isfinite(el) and -90.0 <= el <= 90.0):
-        raise OptionError(f"'elevation' must lie in [-90, 90] and both angles be finite (got {az}, {el})")
+    if not math.isfinite(az):  # (review80: an infinite azimuth was refused as "'elevation' must lie in ...")
+        raise OptionError(f"'azimuth' (--azimuth) must be a finite number of degrees (got {az})")
+    if not (math.isfinite(el) and -90.0 <= el <= 90.0):
+        raise OptionError(f"'elevation' (--elevation) must be a finite number of degrees in [-90, 90] (got {el})")
     return az, el
 
 
