@@ -144,6 +144,24 @@ def _render_op_calling(frame, method: str):
     return None
 
 
+def _refuse_other_shape(image, grad_in, through_render: bool) -> None:
+    """OptionError where ``grad_in`` is not of the shape of the image the film renders now (review80: the film's
+    size changed through ``params.update()`` between ``mi.render(scene, params)`` and ``dr.backward``, Dr.Jit's
+    "attempted to store a gradient of size 240 into AD variable a15, which has size 180")."""
+    have, want = tuple(image.shape), tuple(getattr(grad_in, "shape", ()))
+    if have == want:
+        return
+    text = lambda shape: " x ".join(map(str, shape))  # noqa: E731
+    if through_render:
+        raise OptionError(
+            f"raycast: the image's gradient is {text(want)} (height x width x channels: the image mi.render "
+            f"rendered) but the film now renders {text(have)}: the film changed (sensor.film.size, crop_size or "
+            "crop_offset through params.update(), or its AOVs) after mi.render; render again after changing the "
+            "film (img = mi.render(scene, params)) and call dr.backward on that image")
+    raise OptionError(f"raycast: render_backward's grad_in is {text(want)} but the film renders {text(have)} "
+                      "(height x width x channels): give an adjoint image of the film's shape")
+
+
 def _as_int(value) -> int | None:
     """A seed as mi.render holds it (a Python int or a one-entry ``mi.UInt32``) as an int; None otherwise."""
     try:
@@ -367,6 +385,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 for a in aovs:
                     dr.enable_grad(a)
                 image = self._splat(film, spp, pos, ray, L, weight, aovs)
+                _refuse_other_shape(image, grad_in, op is not None)
                 dr.set_grad(image, grad_in)
                 dr.enqueue(dr.ADMode.Backward, image)
                 dr.traverse(dr.ADMode.Backward)

@@ -110,3 +110,41 @@ def test_non_finite_float_flags_are_called_not_finite(tmp_path):
     rc, _, err = _rcq("render", tmp_path / "c.nii", "-o", tmp_path / "r.png", "-q", "--res", 8, "--azimuth", 30,
                       "--elevation", -90, "--samples-per-voxel", 0.5)
     assert rc == 0, err  # the ends of the ranges are taken
+
+
+def test_a_film_resized_between_mi_render_and_backward_says_render_again():
+    """``img = mi.render(scene, params)`` on a 10 x 8 film, then ``params['sensor.film.size'] = [10, 6];
+    params.update()``, then ``dr.backward(dr.sum(img))``.
+
+    Before: Dr.Jit's "attempted to store a gradient of size 240 into AD variable a15, which has size 180" (the
+    8 x 10 x 3 image's adjoint into the 6 x 10 x 3 film's splat). Now an OptionError: "the image's gradient is
+    8 x 10 x 3 ... but the film now renders 6 x 10 x 3: the film changed (sensor.film.size ...) after
+    mi.render; render again after changing the film"; and doing so gives a finite, nonzero gradient of the
+    grid's data. A ``render_backward`` called with a 3 x 3 x 3 ``grad_in`` is told the film's shape too."""
+    import drjit as dr
+    import mitsuba as mi
+    import pytest
+
+    from rcq.errors import OptionError
+    from tests.test_review71 import DATA, _scene
+
+    scene = _scene({})
+    params = mi.traverse(scene)
+    dr.enable_grad(params[DATA])
+    params.update()
+    img = mi.render(scene, params, seed=5)
+    assert img.shape == (8, 10, 3)
+    params["sensor.film.size"] = [10, 6]
+    params.update()
+    with pytest.raises(OptionError) as info:
+        dr.backward(dr.sum(img, axis=None))
+    msg = str(info.value)
+    assert "the image's gradient is 8 x 10 x 3" in msg and "the film now renders 6 x 10 x 3" in msg, msg
+    assert "sensor.film.size" in msg and "render again after changing the film" in msg, msg
+    img = mi.render(scene, params, seed=5)
+    assert img.shape == (6, 10, 3)
+    dr.backward(dr.sum(img, axis=None))
+    g = np.array(dr.grad(params[DATA]), dtype=np.float64)
+    assert np.isfinite(g).all() and np.abs(g).max() > 0
+    with pytest.raises(OptionError, match=r"grad_in is 3 x 3 x 3 but the film renders 6 x 10 x 3"):
+        scene.integrator().render_backward(scene, params, mi.TensorXf(np.ones((3, 3, 3), np.float32)), seed=5)
