@@ -379,7 +379,19 @@ class RaycastOptions:
     @classmethod
     def parse(cls, props) -> "RaycastOptions":
         """From a ``mi.Properties`` (or any mapping with ``keys()`` and ``[]``)."""
-        return cls(**{k: props[k] for k in props.keys() if k not in SAMPLING_INTEGRATOR_PROPERTIES})
+        values = {k: props[k] for k in props.keys() if k not in SAMPLING_INTEGRATOR_PROPERTIES}
+        for k, v in values.items():
+            if k in BY_NAME and BY_NAME[k].type == "boolean" and isinstance(v, str):
+                # Mitsuba's own plugins refuse a <string> for a boolean property ("The property 'hide_emitters'
+                # has the wrong type (expected boolean, got string)"); raycast took <string name="jitter"
+                # value="true"/> (review80). Strings stay taken from Python (set_options, with_: a sweep's
+                # --param jitter=true,false gives its values as strings).
+                raise OptionError(f"raycast: '{k}' must be true or false, a <boolean>: <boolean name=\"{k}\" "
+                                  f"value=\"{v.strip().lower() if v.strip().lower() in ('true', 'false') else 'true'}"
+                                  f"\"/> in XML (Python: True or False); got the string {v!r} (Mitsuba's own "
+                                  "plugins refuse a <string> for a boolean property too: \"expected boolean, got "
+                                  "string\")")
+        return cls(**values)
 
     def __getattr__(self, name):
         try:

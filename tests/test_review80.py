@@ -148,3 +148,37 @@ def test_a_film_resized_between_mi_render_and_backward_says_render_again():
     assert np.isfinite(g).all() and np.abs(g).max() > 0
     with pytest.raises(OptionError, match=r"grad_in is 3 x 3 x 3 but the film renders 6 x 10 x 3"):
         scene.integrator().render_backward(scene, params, mi.TensorXf(np.ones((3, 3, 3), np.float32)), seed=5)
+
+
+def test_a_string_for_a_boolean_option_is_refused_in_xml_as_mitsuba_does(tmp_path):
+    """``<string name="jitter" value="true"/>`` in a raycast integrator (and ``mi.load_dict({"type": "raycast",
+    "jitter": "true"})``).
+
+    Before: taken as jitter=True, where Mitsuba's own plugins refuse a string for a boolean ("The property
+    "hide_emitters" has the wrong type (expected boolean, got string)", path's, checked here too). Now refused
+    naming the option and the ``<boolean name="jitter" value="true"/>`` to write. The CLI's ``--raycast
+    jitter=true`` (typed to True before it reaches raycast) and a sweep's ``--param jitter=true,false`` (strings,
+    through ``with_``, not the XML) still render."""
+    import pytest
+
+    import rcq
+
+    rcq.set_variant("llvm_ad_rgb")
+    import mitsuba as mi
+
+    with pytest.raises(RuntimeError, match="expected boolean, got string"):
+        mi.load_dict({"type": "path", "hide_emitters": "true"})
+    for value in ("true", "False"):
+        with pytest.raises(Exception) as info:
+            mi.load_string(f'<scene version="3.0.0"><integrator type="raycast"><string name="jitter" '
+                           f'value="{value}"/></integrator></scene>')
+        assert f'<boolean name="jitter" value="{value.lower()}"/>' in str(info.value), str(info.value)
+        assert "got the string" in str(info.value)
+    with pytest.raises(Exception, match="'opacity_aov' must be true or false, a <boolean>"):  # (Mitsuba's wrapper)
+        mi.load_dict({"type": "raycast", "opacity_aov": "true"})
+    assert mi.load_string('<scene version="3.0.0"><integrator type="raycast"><boolean name="jitter" '
+                          'value="true"/></integrator></scene>').integrator().renderer.options.jitter is True
+    rc, _, err = _rcq("render", "demo", "-o", tmp_path / "x.png", "-q", "-D", "res=8", "--raycast", "jitter=true")
+    assert rc == 0, err
+    rc, _, err = _rcq("sweep", "demo", "--param", "jitter=true,false", "-D", "res=8", "-o", tmp_path / "sw", "-q")
+    assert rc == 0, err
