@@ -524,9 +524,9 @@ def _refuse_unit_without_correction(scene, renderer, opts: dict) -> None:
         add += (f" --raycast samples_per_voxel={g:.6g} (each sample its TF opacity, the samples {u:g}/{f:g} apart "
                 f"as in rcq render of the scan itself; this grid's voxel is {h:.6g}, and opacity_unit_distance=0 "
                 f"alone puts them {h:.6g}/{f:g} apart, more opaque)" if g >= lo else
-                f" --raycast samples_per_voxel={lo * u / h:.6g} or more (samples_per_voxel={f:g} would be "
-                f"{g:.6g} of this grid's {h:.6g} voxel to keep the samples {u:g}/{f:g} apart, below raycast's "
-                f"{lo:g})")
+                f" --raycast samples_per_voxel={lo:g} or more (samples {h / lo:.6g} apart or closer on this grid's "
+                f"{h:.6g} voxel; keeping them {u:g}/{f:g} apart would need samples_per_voxel={g:.6g}, below "
+                f"raycast's {lo:g})")
     else:
         add += f" (each sample its TF opacity, the samples this grid's voxel {h:.6g}/{f:g} apart)"
     raise OptionError(f"--raycast opacity_correction=false: this scene gives opacity_unit_distance={u:g} (its "

@@ -32,7 +32,8 @@ def test_written_scene_of_a_doubled_scan_without_opacity_correction_names_the_fl
     samples 1.5 mm apart). Now the refusal names ``--raycast opacity_unit_distance=0 --raycast
     samples_per_voxel=0.5`` (the scene's f = 1 times h/u = 0.75/1.5), and with them the written scene renders
     the scan path's image: mean 0.0033717 both (equal within 1e-6 relative); opacity_unit_distance=0 alone
-    (0.75 mm apart) is more opaque by more than 20 % (review74's +29 %)."""
+    (0.75 mm apart) is more opaque by more than 20 % (review74's +29 %). With samples_per_voxel=0.6 (0.3 of the
+    written grid, below raycast's 0.5) the refusal names samples_per_voxel=0.5 or more."""
     import nibabel as nib
 
     from tests.test_review69 import _affine
@@ -59,6 +60,10 @@ def test_written_scene_of_a_doubled_scan_without_opacity_correction_names_the_fl
     assert b[..., 3].mean() > 1e-3  # the line is seen
     np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     assert c[..., 3].mean() > 1.2 * b[..., 3].mean()
+    # samples_per_voxel=0.6 of the scan would need 0.3 of this grid, below raycast's 0.5: the least it takes named
+    rc, _, err = _rcq("render", xml, "-o", tmp_path / "x.exr", "-q", "--raycast", "opacity_correction=false",
+                      "--raycast", "samples_per_voxel=0.6")
+    assert rc == 2 and "--raycast samples_per_voxel=0.5 or more" in err and "samples_per_voxel=0.3, below" in err, err
 
 
 def test_compare_raycast_errors_name_the_flag(tmp_path):
