@@ -330,7 +330,9 @@ def test_sweep_of_an_xyz_film_keeps_x_y_z_and_measures_in_srgb(tmp_path, capsys)
     first, second, ref = rgb(rec[0]["name"]), rgb(rec[1]["name"]), rgb("reference")
     d = np.abs(second - first)
     assert np.isclose(rec[1]["mean_abs_diff"], d.mean(), rtol=1e-5), (rec[1]["mean_abs_diff"], d.mean())
-    assert np.isclose(rec[1]["max_abs_diff"], d.max(), rtol=1e-5)
+    # the sweep converts in float32: a difference of two values near 0.5 carries their rounding, up to an ulp
+    # of 0.5 each (6e-8), which at the max's 0.0027 is 2e-5 relative (review75's one-exp step moved it there)
+    assert np.isclose(rec[1]["max_abs_diff"], d.max(), rtol=1e-5, atol=2.4e-7)
     assert np.isclose(rec[1]["rmse_vs_reference"], np.sqrt(np.mean((second - ref) ** 2)), rtol=1e-5)
     png = np.round(mpimg.imread(str(out / f"{rec[0]['name']}.png"))[..., :3] * 255).astype(int)
     assert np.abs(png - images.srgb8(first.astype(np.float32)).astype(int)).max() <= 1
