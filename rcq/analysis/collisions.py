@@ -94,9 +94,23 @@ def expected_null_collisions(scene, grids) -> np.ndarray:
     return total.reshape(H, W)
 
 
-#: null collisions a second assumed for the time a warning or refusal says (2 LLVM cores; a lower bound on the
-#: time: a loaded machine is slower)
-RATE = 2e6
+#: volpath's null collisions a second on 2 LLVM cores, against this module's expected count, at 100 or more a path
+#: (where a warning or refusal speaks): the fastest and the slowest measured (review81: absorb.xml, volpath
+#: ``max_depth=-1``, warm, 8x8 to 32x32; idle 3.0e6 to 5.8e5 from 265 to 7e3 a path, review73's loaded machine
+#: down to 2.7e5 at 2.7e3 a path). The rate falls with the density (a packet's lanes wait for its longest path)
+#: and the load: a time said is the range between the two, not a bound
+RATE_FAST = 3e6
+RATE_SLOW = 2.5e5
+
+
+def time_range(count: float) -> str:
+    """The wall time of ``count`` null collisions as the range ``count / RATE_FAST`` to ``count / RATE_SLOW``."""
+    return f"{duration(count / RATE_FAST)} to {duration(count / RATE_SLOW)}"
+
+
+#: what a message says of the rates behind :func:`time_range`
+RATES_SAID = (f"at {RATE_SLOW / 1e6:g} to {RATE_FAST / 1e6:g} million a second (the slowest and fastest measured on 2 "
+              "LLVM cores: it falls with the density and the load)")
 #: the most pixels whose rays :func:`render_estimate` follows (a 1920x1080 film's 2 million, each over up to
 #: 1024 steps, took minutes in numpy): an even subset of the film's pixels beyond it
 ESTIMATE_RAYS = 4096
@@ -149,15 +163,16 @@ def render_estimate(scene, spp: int, sensor: int = 0) -> dict | None:
     per_pixel = float(n.mean())  # over the film (0 where the rays miss every box)
     total = per_pixel * W * H * int(spp)
     dense = max(grids, key=majorant)
-    return {"per_path": float(n[met].mean()), "total": total, "seconds": total / RATE, "majorant": majorant(dense),
+    return {"per_path": float(n[met].mean()), "total": total, "seconds": total / RATE_FAST,
+            "seconds_slow": total / RATE_SLOW, "majorant": majorant(dense),
             "medium": dense.shape_id or "(no id)", "scale": float(dense.scale), "pixels": (W, H), "spp": int(spp)}
 
 
 def render_warning(scene, integrator, spp: int, sensor: int = 0) -> str | None:
     """What ``rcq render`` says before volpath (or prbvolpath) starts a render that :func:`render_estimate`
-    expects to spend over :data:`WARN_SECONDS` on null collisions, at over :data:`WARN_PER_PATH` a path; None
-    otherwise, and for other integrators (review78: absorb.xml at scale 1e7 with volpath, 32x32 at 64 spp,
-    started silently on 5e9 collisions)."""
+    expects to spend over :data:`WARN_SECONDS` on null collisions (at :data:`RATE_FAST`), at over
+    :data:`WARN_PER_PATH` a path; None otherwise, and for other integrators (review78: absorb.xml at scale 1e7
+    with volpath, 32x32 at 64 spp, started silently on 5e9 collisions)."""
     name = DELTA_TRACKERS.get(integrator.class_name()) or DELTA_TRACKERS.get(type(integrator).__name__)
     if name is None:
         return None
@@ -167,11 +182,11 @@ def render_warning(scene, integrator, spp: int, sensor: int = 0) -> str | None:
     if est is None or est["per_path"] <= WARN_PER_PATH or est["seconds"] <= WARN_SECONDS:
         return None
     W, H = est["pixels"]
-    per_spp = est["seconds"] / max(est["spp"], 1)
+    per_spp = est["total"] / max(est["spp"], 1)
     return (f"{name} is expected to make {est['per_path']:.3g} null collisions a path (mean "
-            f"over the pixels that see a medium), {est['total']:.3g} at {W}x{H} and {est['spp']} spp: at "
-            f"{RATE / 1e6:g} million a second at least {duration(est['seconds'])} ({duration(per_spp)} a sample a "
-            f"pixel). The medium {est['medium']!r} has majorant {est['majorant']:.3g} "
+            f"over the pixels that see a medium), {est['total']:.3g} at {W}x{H} and {est['spp']} spp: "
+            f"{RATES_SAID}, {time_range(est['total'])} ({time_range(per_spp)} a sample a pixel). The medium "
+            f"{est['medium']!r} has majorant {est['majorant']:.3g} "
             f"(scale {est['scale']:g} x its largest sigma_t), a tentative collision every 1/majorant where it is "
             "thinner. Faster: --integrator raycast (its cost does not grow with the density); a lower scale or "
             "sigma_t (-D scale=..., if the scene has that default: a CT's attenuation per millimetre in a scene "

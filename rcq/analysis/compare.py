@@ -57,7 +57,8 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.analysis.batches import render_batches
-from rcq.analysis.collisions import duration as _duration
+from rcq.analysis.collisions import RATES_SAID as _RATES_SAID
+from rcq.analysis.collisions import time_range as _time_range
 from rcq.analysis.offsets import describe as describe_offsets
 from rcq.analysis.offsets import offset_check
 from rcq.analysis.stats import agreement
@@ -1076,16 +1077,16 @@ def dense_medium_check(scene, grids, mask, quick: bool, progress, volpath_spp: i
     one = float(n.sum()) * volpath_paths(quick, 1)
     if mean > NULL_COLLISIONS_REFUSED and not allow:
         raise OptionError(
-            f"compare: {what}; at 2 million a second (2 LLVM cores) that is at least {_duration(total / 2e6)} of "
+            f"compare: {what}; {_RATES_SAID}, that is {_time_range(total)} of "
             "kernels that Dr.Jit cannot stop midway. To run it anyway add --allow-slow-volpath, with "
             f"--volpath-spp N for fewer volpath samples (--volpath-spp 1: {volpath_paths(quick, 1)} paths a pixel, "
-            f"at least {_duration(one / 2e6)}; a test of fewer samples has a wider floor). Or lower the "
+            f"{_time_range(one)}; a test of fewer samples has a wider floor). Or lower the "
             f"medium's scale or its sigma_t (a CT's attenuation per millimetre in a scene in metres is 1000 "
             f"times too large; the bundled absorb.xml makes 6.5 a path, the limit is {NULL_COLLISIONS_REFUSED:g}), "
             "or render raycast alone (rcq render / rcq sweep: its cost does not grow with the density); a volpath "
             "image by itself at low spp: rcq render SCENE -D integrator=volpath --spp 4 (one render; Ctrl-C stops it)")
     if mean > NULL_COLLISIONS_REFUSED:
-        progress(f"NOTE: {what}: at 2 million a second at least {_duration(total / 2e6)} of volpath renders "
+        progress(f"NOTE: {what}: {_RATES_SAID}, {_time_range(total)} of volpath renders "
                  "(run on, as --allow-slow-volpath asks)")
     else:
         progress(f"NOTE: {what}: its renders will be slow")

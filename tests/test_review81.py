@@ -1,0 +1,78 @@
+"""Review 81: follow-ups to volpath's dense-medium messages (reviews 73 and 78) and to two hints: the time
+said for volpath's null collisions, the hint of a volpath-only option given to raycast on the command line,
+and the 4D-volume hint of a DICOM series."""
+
+import numpy as np
+import pytest
+
+import rcq.scenes
+from rcq.errors import OptionError
+
+# ---------------------------------------------------------------------------------------------------------
+# 1. the time said for volpath's null collisions: a measured range, not "at least" at an assumed 2e6 a second
+
+
+def _fmt(seconds):
+    """The twin of ``collisions.duration``: the largest unit of which there are at least two."""
+    for unit, size in (("days", 86400.0), ("hours", 3600.0), ("minutes", 60.0)):
+        if seconds >= 2 * size:
+            return f"{seconds / size:.0f} {unit}"
+    return f"{seconds:.0f} s"
+
+
+def test_render_warning_says_the_measured_range_of_times():
+    """``rcq render absorb.xml -D integrator=volpath -D scale=1e7 -D res=32 --spp 64``: the warning said "at
+    2 million a second at least 4 minutes" (5.6e8 expected null collisions / 2e6), but volpath's measured
+    rate falls with the density (review73: 4.0e6, 1.1e6, 2.7e5 a second at scales 6, 1e3, 1e5; review81 idle:
+    3.0e6 at 265 a path down to 5.8e5-6.4e5 at 2.7e3-7e3 a path), so "at least" from 2e6 was no bound at all
+    (a compare said "at least 2 s" and took 29 s). Now the warning says the range from the fastest rate
+    measured at 100 or more a path (3e6) to the slowest (2.5e5): total / 3e6 to total / 2.5e5, here
+    3 minutes to 38 minutes (3 s to 35 s a sample a pixel), and says that it is a range of measured rates."""
+    import mitsuba as mi
+
+    from rcq.analysis import collisions
+    from rcq.io.scene import load_scene_with
+
+    assert (collisions.RATE_FAST, collisions.RATE_SLOW) == (3e6, 2.5e5)
+    dense = load_scene_with(rcq.scenes.path("absorb.xml"), {"scale": "1e7", "res": "32"})
+    est = collisions.render_estimate(dense, 64)
+    warning = collisions.render_warning(dense, mi.load_dict({"type": "volpath"}), 64)
+    total = est["total"]
+    assert 4e8 < total < 8e8, est
+    said = f"{_fmt(total / 3e6)} to {_fmt(total / 2.5e5)}"
+    assert said in warning and said.endswith("minutes"), (said, warning)
+    assert f"({_fmt(total / 64 / 3e6)} to {_fmt(total / 64 / 2.5e5)} a sample a pixel)" in warning, warning
+    assert "at 0.25 to 3 million a second (the slowest and fastest measured" in warning, warning
+    assert "at least" not in warning and "2 million" not in warning, warning
+    # the warning waits for a minute at the fast end: est["seconds"] is total / 3e6
+    assert est["seconds"] == pytest.approx(total / 3e6, rel=1e-12)
+    assert est["seconds_slow"] == pytest.approx(total / 2.5e5, rel=1e-12)
+
+
+def test_compare_refusal_says_the_measured_range_of_times():
+    """``rcq compare absorb.xml -D scale=3e4 --quick --res 8``: refused, saying "at 2 million a second (2 LLVM
+    cores) that is at least N s" (and at least M s at --volpath-spp 1). Now it says the range total / 3e6 to
+    total / 2.5e5 of the estimate's count in compare's paths, and the same for the 9 paths of --volpath-spp 1;
+    with --allow-slow-volpath the NOTE says the same range."""
+    import mitsuba as mi
+
+    from rcq.analysis.collisions import expected_null_collisions
+    from rcq.analysis.compare import dense_medium_check, volpath_paths
+    from rcq.io.scene import load_scene_with
+
+    scene = load_scene_with(rcq.scenes.path("absorb.xml"), {"scale": "3e4", "res": "8"})
+    grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+    n = expected_null_collisions(scene, grids)
+    mask = np.ones(n.shape, bool)
+    with pytest.raises(OptionError) as e:
+        dense_medium_check(scene, grids, mask, True, lambda s: None)
+    msg = str(e.value)
+    total = float(n.sum()) * volpath_paths(True)
+    one = float(n.sum()) * volpath_paths(True, 1)
+    assert f"that is {_fmt(total / 3e6)} to {_fmt(total / 2.5e5)} of kernels" in msg, msg
+    assert f"{volpath_paths(True, 1)} paths a pixel, {_fmt(one / 3e6)} to {_fmt(one / 2.5e5)};" in msg, msg
+    assert "at least" not in msg and "2 million" not in msg, msg
+    notes = []
+    out = dense_medium_check(scene, grids, mask, True, notes.append, allow=True)
+    assert out["total"] == pytest.approx(total, rel=1e-12)
+    assert len(notes) == 1 and f"{_fmt(total / 3e6)} to {_fmt(total / 2.5e5)} of volpath renders" in notes[0], notes
