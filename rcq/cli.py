@@ -423,9 +423,14 @@ def _check_raycast(opts: dict, given: dict) -> None:
     """Each ``--raycast`` name and value checked on its own, a refusal naming the flag (review80: ``rcq compare
     --raycast bogus=1`` and ``samples_per_voxel=1000`` said "raycast: ..." without the flag that gave them)."""
     from rcq.errors import OptionError
-    from rcq.options import BY_NAME, RaycastOptions, coerce
+    from rcq.options import BY_NAME, PATH_TRACER_OPTIONS, RaycastOptions, coerce
 
     for k, v in opts.items():
+        if k not in BY_NAME and k in PATH_TRACER_OPTIONS:  # review81: the XML hint said "remove it from the
+            # raycast integrator", which a flag is not
+            raise OptionError(f"--raycast {k}={given[k]}: {k!r} is a path tracer's option, as volpath's; raycast "
+                              "follows no paths (physical mode: absorption and single scattering) and has none: "
+                              f"drop --raycast {k}={given[k]}")
         try:
             if k in BY_NAME:
                 coerce(BY_NAME[k], v)

@@ -76,3 +76,31 @@ def test_compare_refusal_says_the_measured_range_of_times():
     out = dense_medium_check(scene, grids, mask, True, notes.append, allow=True)
     assert out["total"] == pytest.approx(total, rel=1e-12)
     assert len(notes) == 1 and f"{_fmt(total / 3e6)} to {_fmt(total / 2.5e5)} of volpath renders" in notes[0], notes
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 2. a volpath-only option given to raycast on the command line
+
+
+@pytest.mark.parametrize("name", ["max_depth", "rr_depth"])
+def test_a_path_tracer_option_on_the_command_line_is_told_to_drop_the_flag(tmp_path, name):
+    """``rcq render absorb.xml --raycast max_depth=3``: refused (exit 2) with "--raycast max_depth=3:" first
+    (review80), but its hint went on "remove it from the raycast integrator, or keep the scene's and render
+    with rcq render --integrator raycast", an XML integrator's advice for a flag the user typed. Now it says
+    the option is a path tracer's, which raycast has none of, and to drop the flag; the same name in a scene's
+    ``<integrator type="raycast">`` keeps the XML hint."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "rcq", "render", rcq.scenes.path("absorb.xml"), "-o",
+                           str(tmp_path / "x.exr"), "-D", "res=8", "--raycast", f"{name}=3"],
+                          capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+    err = proc.stderr
+    assert f"rcq: error: --raycast {name}=3: {name!r} is a path tracer's option" in err, err
+    assert f"drop --raycast {name}=3" in err and "remove it from the raycast integrator" not in err, err
+    assert not (tmp_path / "x.exr").exists()
+    from rcq.options import RaycastOptions
+
+    with pytest.raises(OptionError, match="remove it from the raycast integrator"):
+        RaycastOptions(**{name: 3})
