@@ -104,3 +104,51 @@ def test_a_path_tracer_option_on_the_command_line_is_told_to_drop_the_flag(tmp_p
 
     with pytest.raises(OptionError, match="remove it from the raycast integrator"):
         RaycastOptions(**{name: 3})
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 3. the 4D-volume hint of a DICOM series
+
+
+def _multiframe_series(folder, volumes=3):
+    """``volumes`` multi-frame DICOM files (4 frames of 5 x 6, int16) of one series, Temporal Position
+    Identifier 1 to ``volumes``: ITK's series reader takes them for the volumes of a 4D image, (6, 5, 4, 3).
+    Voxel value 100 * volume + its index in the volume."""
+    import SimpleITK as sitk
+
+    folder.mkdir()
+    uid = "1.2.826.0.1.3680043.2.1125.1.81"
+    writer = sitk.ImageFileWriter()
+    writer.KeepOriginalImageUIDOn()
+    for t in range(volumes):
+        img = sitk.GetImageFromArray((np.arange(4 * 5 * 6).reshape(4, 5, 6) + 100 * t).astype(np.int16))
+        for tag, value in (("0008|0060", "CT"), ("0020|000d", uid + ".1"), ("0020|000e", uid + ".2"),
+                           ("0020|0013", str(t + 1)), ("0008|0018", f"{uid}.3.{t + 1}"), ("0020|0100", str(t + 1))):
+            img.SetMetaData(tag, value)
+        writer.SetFileName(str(folder / f"t{t}.dcm"))
+        writer.Execute(img)
+    return str(folder)
+
+
+def test_the_4d_hint_of_a_dicom_series_runs_and_writes_one_volume(tmp_path, monkeypatch):
+    """A DICOM series that ITK reads as 4D (a folder of 3 multi-frame files, one series: (6, 5, 4, 3)) and
+    rcq's 4D refusal's "extract one (e.g. ...)". Before: "SimpleITK: sitk.WriteImage(sitk.ReadImage(path)[:, :,
+    :, 0], 'one.dicom')": sitk.ReadImage refuses a folder, and a 3D volume written as one '.dicom' file is
+    not what a user can feed back. Now the hint reads the series with ITK's series reader and writes the first
+    volume as NIfTI ('one.nii.gz'): run as given (path = the folder), it writes a 3D volume of 6 x 5 x 4
+    voxels, values 0 to 119 (the first file's), which read_scan reads."""
+    import SimpleITK as sitk
+
+    from rcq.io.readers import _one_volume_hint, read_scan
+
+    folder = _multiframe_series(tmp_path / "series")
+    hint = _one_volume_hint(folder, "dicom", 4)
+    assert "one.dicom" not in hint and "'one.nii.gz'" in hint and hint.startswith("SimpleITK: "), hint
+    code = hint[len("SimpleITK: "):].split(", then ")[0]
+    monkeypatch.chdir(tmp_path)
+    exec(code, {"sitk": sitk, "path": folder})  # noqa: S102 - the hint's code, as a user runs it
+    one = read_scan(str(tmp_path / "one.nii.gz"))
+    assert one.shape_xyz == (6, 5, 4), one.shape_xyz
+    assert (one.data.min(), one.data.max()) == (0, 119)
+    # other formats keep their own: a NIfTI's hint is nibabel's, an MHA's writes an MHA
+    assert _one_volume_hint(str(tmp_path / "x.mha"), "mha", 4).endswith("[:, :, :, 0], 'one.mha')")

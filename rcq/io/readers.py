@@ -241,6 +241,11 @@ def _one_volume_hint(source: str, fmt: str, ndim: int) -> str:
         except Exception:  # noqa: BLE001 (nibabel cannot read its header: ITK's count stands)
             pass
         return f"nibabel's img.slicer[..., {', '.join(['0'] * max(ndim - 3, 1))}]"
+    if fmt == "dicom":  # a series' folder: ITK reads it with its series reader; one volume written as NIfTI
+        # (review81: the hint read the folder with sitk.ReadImage, which refuses a folder, into 'one.dicom')
+        return (f"SimpleITK: r = sitk.ImageSeriesReader(); r.SetFileNames(sitk.ImageSeriesReader."
+                f"GetGDCMSeriesFileNames(path)); sitk.WriteImage(r.Execute()[:, :, :, "
+                f"{', '.join(['0'] * max(ndim - 3, 1))}], 'one.nii.gz'), then rcq render one.nii.gz")
     return (f"SimpleITK: sitk.WriteImage(sitk.ReadImage(path)[:, :, :, {', '.join(['0'] * max(ndim - 3, 1))}], "
             f"'one.{fmt}')")
 
