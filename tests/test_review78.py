@@ -228,8 +228,9 @@ def test_render_warns_before_volpath_starts_on_a_dense_medium(tmp_path):
     """``rcq render absorb.xml -D integrator=volpath -D scale=1e7 -D res=32 --spp 64`` (review73's case: 1.06e4
     null collisions a path, 5.6e8 in the 32 x 32 x 64 paths, minutes of one kernel). Before: nothing was said,
     and the render started. Now a warning comes on stderr before the render starts (the test's hook prints
-    RENDERING as it does, and the test then stops it), giving the expected count, the time (at 2 million a
-    second at least 5 minutes) and what to do: --integrator raycast, a lower scale, fewer samples (--spp)."""
+    RENDERING as it does, and the test then stops it), giving the expected count, the time (here "at least 5
+    minutes" at 2 million a second; since review81 a range, 3 to 38 minutes) and what to do: --integrator
+    raycast, a lower scale, fewer samples (--spp)."""
     scene = _absorb(tmp_path)
     code = ("import sys, rcq.io.scene as s; c = s.check_scene; "
             "s.check_scene = lambda *a, **k: (c(*a, **k), print('RENDERING', file=sys.stderr, flush=True))[0]; "
