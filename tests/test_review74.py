@@ -352,7 +352,7 @@ def test_an_equal_channel_vol_in_a_spectral_variant(tmp_path):
     write_vol(str(tmp_path / "three_zeros.vol"), np.repeat(zeros, 3, axis=-1))
     write_vol(str(tmp_path / "coloured.vol"), np.repeat(blob, 3, axis=-1) * np.float32([1.0, 0.5, 0.2]))
     run = subprocess.run([sys.executable, "-c", _SPECTRAL_CHILD, str(tmp_path)], capture_output=True, text=True,
-                         timeout=600)
+                         timeout=600, cwd=str(tmp_path))  # not the checkout: the rcq under test is the installed one
     assert run.returncode == 0, run.stderr[-3000:]
     out = json.loads(run.stdout.strip().splitlines()[-1])
     assert isinstance(out["one"], list) and isinstance(out["three"], list), out["three"]
@@ -536,13 +536,14 @@ def test_rgb_constants_of_a_medium_in_a_spectral_variant():
     import json
     import subprocess
     import sys
+    import tempfile
 
     import mitsuba as mi
 
     if "llvm_ad_spectral" not in mi.variants():
         pytest.skip("this Mitsuba build has no llvm_ad_spectral")
     run = subprocess.run([sys.executable, "-c", _SPECTRAL_CONSTANTS_CHILD], capture_output=True, text=True,
-                         timeout=600)
+                         timeout=600, cwd=tempfile.gettempdir())  # not the checkout (it would hide the installed rcq)
     assert run.returncode == 0, run.stderr[-3000:]
     out = json.loads(run.stdout.strip().splitlines()[-1])
     assert isinstance(out["rgb"], list), out["rgb"]

@@ -1,17 +1,15 @@
 """review80: small follow-ups of earlier reviews (the CLI run as a user runs it, in a subprocess)."""
-import os
 import subprocess
 import sys
+import tempfile
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
 
 def _rcq(*args, cwd=None):
-    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    p = subprocess.run([sys.executable, "-m", "rcq", *map(str, args)], capture_output=True, text=True, env=env,
-                       cwd=cwd, timeout=120)
+    # the installed rcq (a wheel in run.sh test): run outside the checkout, whose rcq/ would hide it
+    p = subprocess.run([sys.executable, "-m", "rcq", *map(str, args)], capture_output=True, text=True,
+                       cwd=cwd or tempfile.gettempdir(), timeout=120)
     return p.returncode, p.stdout, p.stderr
 
 
