@@ -1059,10 +1059,45 @@ class VolumeRenderer:
         # but for the TF's colours and opacities attached, whose classification is evaluated from the
         # traversed float32 arrays (the forward's from the options' points: 1 ulp apart on some samples),
         # unless the gradient marches the forward's own classified grid (pre-classified)
-        return not (set(inputs) & set(TF_ARRAYS)) or self._classified_for_gradient(scene, inputs) is not None
+        # (post-classified, where the one pass cannot run, the forward render marches the gradient plan
+        # itself, :meth:`_tf_final_plan`: the TF from the same float32 arrays by the same formula)
+        return (not (set(inputs) & set(TF_ARRAYS)) or self._classified_for_gradient(scene, inputs) is not None
+                or self._tf_final_plan(scene, inputs))
 
     #: :meth:`keeps_final`: False, never (the backward pass marches its primal)
     keep_final = True
+
+    def _tf_final_plan(self, scene, inputs: dict) -> bool:
+        """The forward render of an image whose gradient of the TF's colours or opacities follows marches the
+        gradient plan (:meth:`gradient_plan`, detached: the TF evaluated by :meth:`LinearTF.eval_arrays` from
+        the traversed float32 arrays, the backward's primal bits) and keeps its final state, where the TF is
+        post-classified and the backward pass would march a primal first (:meth:`_tf_one_pass`: not for any
+        number of rays); elsewhere the forward render is the ordinary one (:attr:`tf_final_plan` off too)."""
+        if not (self.tf_final_plan and set(inputs) & set(TF_ARRAYS)):
+            return False
+        opts = self.gradient_options(scene, inputs)
+        if opts.order != "post" or opts.tf is None:
+            return False
+        # (the one pass's explicit adjoint takes the TF's arrays with at most the Phong coefficients)
+        tf_inputs = set(inputs) if set(inputs) <= set(TF_ARRAYS) | set(PHONG_ARRAYS) else None
+        return not self._tf_one_pass(opts, tf_inputs, 0)
+
+    #: :meth:`_tf_final_plan`: False, the forward render evaluates the TF from the options' points (the
+    #: gradient of the TF's arrays then marches its primal again, as before review82)
+    tf_final_plan = True
+
+    def _tf_one_pass(self, opts, tf_inputs, rays: int) -> bool:
+        """The linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass"), for
+        ``rays`` rays (0: the fewest) where its explicit adjoint applies (``tf_inputs``): the colours alone
+        need no rows; the opacities up to TFAdjoint.MASKED_ROWS points, and 1 GiB of rows at most
+        (:attr:`tf_one_pass_bytes`: beyond, writing and summing 16 bytes per ray and point cost more than
+        the primal march, zeroed or not: BENCHMARKS.md, "Rows without zeroing")."""
+        if not (tf_inputs is not None and opts.order == "post" and self.tf_explicit and self.tf_one_pass
+                and not self.tf_explicit_absolute):
+            return False
+        K = opts.tf.points.shape[0]
+        return ("tf_points_alpha" not in tf_inputs
+                or (K <= TFAdjoint.MASKED_ROWS and TFAdjoint.rows_bytes(K, rays) <= self.tf_one_pass_bytes))
 
     def check_gradients(self, scene) -> dict:
         """Before the forward render (the plugin's render()): where a parameter the image depends on has
@@ -1263,14 +1298,7 @@ class VolumeRenderer:
         tf_inputs = self._tf_explicit_inputs(inputs, plan)
         rays = max(dr.width(ray.o), dr.width(ray.d))
         # the linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass")
-        # (the colours alone need no rows)
-        # (the opacities: up to TFAdjoint.MASKED_ROWS points; beyond, writing and summing 16 bytes per ray
-        # and point cost more than the primal march, zeroed or not: BENCHMARKS.md, "Rows without zeroing")
-        one_pass = (final is None and tf_inputs is not None and plan.opts.order == "post" and self.tf_one_pass
-                    and not self.tf_explicit_absolute
-                    and ("tf_points_alpha" not in tf_inputs
-                         or (plan.opts.tf.points.shape[0] <= TFAdjoint.MASKED_ROWS
-                             and TFAdjoint.rows_bytes(plan.opts.tf.points.shape[0], rays) <= self.tf_one_pass_bytes)))
+        one_pass = final is None and self._tf_one_pass(plan.opts, tf_inputs, rays)
         with dr.suspend_grad():
             if one_pass:  # TF mode (a colour); the final state comes at the replay's end
                 colour, T, acc = True, None, None
@@ -1503,6 +1531,11 @@ class VolumeRenderer:
         ray's final compositing state (``C``, ``C_err``: the compensated colour, None without one; ``T``), as
         :meth:`backward`'s ``final`` takes it, evaluated with the image (in the same kernel)."""
         keep = {} if (self.options.opacity_aov or final is not None) else None
+        if final is not None and plan is None:
+            # a gradient of the TF's arrays follows, its primal from this state: the gradient plan's bits
+            inputs = self.gradient_inputs(scene)
+            if inputs and set(inputs) & set(TF_ARRAYS) and self._tf_final_plan(scene, inputs):
+                plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold)
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
                                         keep=keep)
         if final is not None:
