@@ -8,7 +8,9 @@ the final state its render kept) and off (the same rays, the image's seed, their
 ``render_backward``, as before review71 on ``seed_grad``'s rays), alternated ``--repeats`` times after a
 warm-up of each; medians and the ratios to the forward render; also ``grad_cost_tfadj.py``'s pre-classified
 TF cases and one view of ``density_tomography.py``'s fit. The post-classified TF cases keep nothing (their
-one pass needs no primal): both columns are the same code there. Target (issue 17): gradient / forward <= 3.
+one pass needs no primal): both columns are the same code there; but for the TF of 128 points (review82:
+its opacities take two passes, and the render marches the gradient plan to keep their primal's state).
+Target (issue 17): gradient / forward <= 3.
 
     python benchmarks/grad_keep_final.py [--res 256] [--repeats 5] [--json results-grad-keep-final.json]
 """
@@ -39,7 +41,20 @@ def cases(res: int):
 
     data = lambda scene: [fit.find_key(mi.traverse(scene), "sigma_t.data")]  # noqa: E731
     pre = [c for c in tfadj_cases(res) if c[0].startswith("mni pre")]
-    return list(scan_cases(res)) + pre + [("density tomography: one 64^2 view, 64^3", tomography, data)]
+    def tf128(shading):  # above TFAdjoint.MASKED_ROWS: the opacities take two passes (review82)
+        import rcq.scenes
+        from rcq.io.scene import load_scene
+
+        scene = load_scene(rcq.scenes.path("mni.xml"), res=str(res), shading=shading)
+        integ = scene.integrator()
+        pts = fit.resample_tf(integ.options.tf.points, 128)
+        integ.set_options(tf_points="; ".join(" ".join(f"{x:.9g}" for x in row) for row in pts))
+        return scene
+
+    big = [(f"mni post {s}: TF 128 points colours+opacities", lambda s=s: tf128(s), fit.tf_keys)
+           for s in ("none", "phong")]
+    return (list(scan_cases(res)) + pre + [("density tomography: one 64^2 view, 64^3", tomography, data)]
+            + big)
 
 
 def main(argv=None) -> int:

@@ -8,9 +8,10 @@ apart per sample). Where their one pass cannot run (the opacities of a TF above 
 64 points, ``tf_one_pass`` off, the absolute adjoint) the backward pass marched its primal again: 3 marches.
 Now the forward render of such an image marches the gradient plan itself (detached): the kept state is the
 backward primal's bits, and 2 marches give today's gradient bit for bit (one thread). The image rendered
-with the TF gradient differs from today's by float rounding (2 ulp of a value at most, 5.96e-8, on this test's float32 points;
-1.6e-6 on values up to 0.84 with points given to 6 digits); an image rendered with no gradient is the same
-code as before.
+with the TF gradient differs from today's by float rounding (2 ulp of a value at most, 5.96e-8, on this
+test's float32 points; 1.6e-6 on values up to 0.84 with points given to 6 digits); an image rendered with
+no gradient is the same code as before. On the 256^2 MNI scan with a 128-point TF the gradient went from
+3.05-3.13 forward renders to 2.22-2.29 (BENCHMARKS.md, "review82").
 """
 
 from __future__ import annotations
