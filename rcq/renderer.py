@@ -1288,7 +1288,9 @@ class VolumeRenderer:
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
         primal = classified = None
         inputs = self.gradient_inputs(scene)  # once (it traverses the medium)
-        if final is not None and (plan is not None or not self.keeps_final(scene, inputs)):
+        if final is not None and (plan is not None or not self.keeps_final(scene, inputs)
+                                  or (set(inputs) & set(TF_ARRAYS) and not final.get("tf_plan")
+                                      and self._tf_final_plan(scene, inputs))):
             final = None  # a state of other bits than this primal's: marched again
         if plan is None:
             classified = self._classified_for_gradient(scene, inputs)
@@ -1532,16 +1534,20 @@ class VolumeRenderer:
         :meth:`backward`'s ``final`` takes it, evaluated with the image (in the same kernel)."""
         keep = {} if (self.options.opacity_aov or final is not None) else None
         if final is not None and plan is None:
+            with dr.resume_grad():  # (mi.render suspends gradients while integrators run)
+                tf_asked = any(dr.grad_enabled(self.gradient_arrays[k]) for k in TF_ARRAYS
+                               if k in self.gradient_arrays)
             # a gradient of the TF's arrays follows, its primal from this state: the gradient plan's bits
-            inputs = self.gradient_inputs(scene)
-            if inputs and set(inputs) & set(TF_ARRAYS) and self._tf_final_plan(scene, inputs):
+            inputs = self.gradient_inputs(scene) if tf_asked else {}
+            if inputs and self._tf_final_plan(scene, inputs):
                 plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold)
+                final["tf_plan"] = True  # (backward takes a TF gradient's state only from it)
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
                                         keep=keep)
         if final is not None:
             acc = keep["acc"]
             final.update(C=getattr(acc, "C", None), C_err=getattr(acc, "C_err", None), T=T)
-            dr.schedule([v for v in final.values() if v is not None])
+            dr.schedule([final[k] for k in ("C", "C_err", "T") if final[k] is not None])
         back_to_front = self.options.compositing == "back_to_front"
         if self.count_samples:
             self.last_steps = steps
