@@ -114,3 +114,22 @@ def test_up_to_64_points_the_one_pass_and_the_forward_render_stay(one_thread):
     _params(scene, ["alpha"])
     assert scene.integrator().renderer.keeps_final(scene)
     dr.eval()
+
+
+def test_the_one_pass_off_keeps_the_state_too(one_thread):
+    """``renderer.tf_one_pass = False`` (two passes by choice) on review71's 4-point TF, colours and
+    opacities: before, 3 marches (asserted with the switch off); now 2, the gradient equal bit for bit to
+    the one before and to ``render_backward(..., seed=5)``."""
+    from tests.test_review71 import TF
+
+    def make(on=True):
+        scene = _scene(TF)
+        scene.integrator().renderer.tf_one_pass = False
+        return scene if on else _off(scene)
+
+    scene, before = make(), make(False)
+    n, n_before = _counted(scene), _counted(before)
+    got = _through_mi_render(scene, ["color", "alpha"], _weights(), seed=SEED)
+    want = _through_mi_render(before, ["color", "alpha"], _weights(), seed=SEED)
+    assert (n[0], n_before[0]) == (2, 3)
+    assert _equal(got, want) and _equal(got, _direct(make(), ["color", "alpha"], _weights(), SEED))
