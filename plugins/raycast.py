@@ -271,7 +271,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                                   f"TF's points ({len(published[stale[0]])} then, {len(current[stale[0]])} now); "
                                   "call mi.traverse(scene) again")
             try:
-                changed = {k: _from_mitsuba(traversed[k], current[k], k) for k in keys}
+                changed = {k: _unless_rounding(_from_mitsuba(traversed[k], current[k], k), current[k]) for k in keys}
                 self.renderer.options = self.options.with_traversed(changed)
             except Exception:
                 for k in keys:  # refused: the parameters show the options in force again
@@ -604,6 +604,18 @@ def _to_mitsuba(value):
     if arr.ndim == 2 or (arr.ndim == 1 and arr.shape == (3,) and isinstance(value, tuple)):
         return mi.Color3f(*np.atleast_2d(arr).T.astype(np.float32))
     return mi.Float(np.atleast_1d(arr).astype(np.float32))
+
+
+def _unless_rounding(value, like):
+    """``like`` (the option in force) where ``value`` (what the traversed float32 parameter holds now) is only its
+    float32 rounding, else ``value``: a ``params.update()`` that changed nothing leaves the options as they were
+    (review82: a TF's points given as 0.3 became 0.30000001192..., moving the next image by an ulp)."""
+    if isinstance(like, bool) or not isinstance(like, (float, int, tuple, np.ndarray)):
+        return value
+    a, b = np.asarray(value, dtype=np.float64), np.asarray(like, dtype=np.float64)
+    if a.shape == b.shape and np.array_equal(a.astype(np.float32), b.astype(np.float32)):
+        return like
+    return value
 
 
 def _from_mitsuba(param, like, name: str = "value"):

@@ -78,3 +78,38 @@ def test_twin_follows_the_kernels_far_clip(origin_z, far_clip, expected_T):
     _, T_twin = march_ref(find_grid(scene), scene.integrator().options, o, d, maxt=far_clip - 0.01)
     assert T_twin[0] == pytest.approx(expected_T, rel=1e-9, abs=1e-12)
     np.testing.assert_allclose(image, expected_T, rtol=2e-6, atol=1e-7)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# params.update() that changes nothing leaves the options as they were (review82's note)
+#
+# A TF's points given as 0.3 or 0.7 are not float32 numbers; mi.traverse shows them as float32 arrays, and
+# params.update() used to write those float32 values back into the options, so the next image moved by an ulp
+# although the user changed nothing (review82 measured 1.19e-7). Now a parameter whose float32 value is the
+# option's rounding keeps the option; a real change still applies.
+
+def test_an_update_that_changes_nothing_keeps_the_options_bits():
+    import drjit as dr
+    import mitsuba as mi
+
+    from tests.conftest import grid_scene
+
+    data = np.random.default_rng(15).uniform(0, 1, (8, 8, 8)).astype(np.float32)
+    pts = "0 0 0 0 0; 0.3 0.7 0.1 0.9 0.3; 1 1 1 1 0.7"
+    scene = mi.load_dict(grid_scene(data, integrator={"type": "raycast", "tf": "linear", "tf_points": pts},
+                                    res=(16, 16), env=[0.1, 0.1, 0.1]))
+    before_pts = np.array(scene.integrator().options.tf.points, dtype=np.float64)
+    assert not np.array_equal(before_pts.astype(np.float32).astype(np.float64), before_pts)  # 0.3 is no float32
+    before = np.array(mi.render(scene, spp=1, seed=3))
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("tf_points_alpha"))
+    dr.enable_grad(params[key])
+    params.update()
+    after_pts = np.array(scene.integrator().options.tf.points, dtype=np.float64)
+    assert np.array_equal(after_pts, before_pts)
+    with dr.suspend_grad():
+        assert np.array_equal(np.array(mi.render(scene, spp=1, seed=3)), before)
+    dr.disable_grad(params[key])
+    params[key] = mi.Float([0.0, 0.5, 0.7])  # a real change: applied
+    params.update()
+    np.testing.assert_allclose(np.array(scene.integrator().options.tf.points)[:, 4], [0.0, 0.5, 0.7], rtol=1e-7)
