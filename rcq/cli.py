@@ -228,7 +228,7 @@ def _watch_signals(r: int, grace: float) -> None:
             if not data:
                 return
             for signum in data:
-                if signum not in (signal.SIGINT, signal.SIGTERM):
+                if signum not in (signal.SIGINT, signal.SIGTERM) or not _unwinds(signum):
                     continue
                 call = native_work.active
                 if not call:
@@ -241,6 +241,17 @@ def _watch_signals(r: int, grace: float) -> None:
     finally:
         with contextlib.suppress(OSError):
             os.close(r)
+
+
+def _unwinds(signum: int) -> bool:
+    """Whether ``signum``'s handler now is one that unwinds the command (Python's KeyboardInterrupt for SIGINT,
+    rcq's :func:`_on_sigterm`): a program's own handler (``rcq.cli.main`` called with a SIGINT handler that
+    notes the Ctrl-C and lets the work finish) is not overruled by stopping the process (review84: it was,
+    ``os._exit(130)`` a grace after the Ctrl-C, its handler never run)."""
+    import signal
+
+    handler = signal.getsignal(signum)
+    return handler is (signal.default_int_handler if signum == signal.SIGINT else _on_sigterm)
 
 
 def _stop_now(terminated: bool, grace: float) -> None:

@@ -1,0 +1,250 @@
+"""Review 84: a second look at review72-81 (the SIGTERM/Ctrl-C watching thread, volpath's null-collision
+estimate on scenes it was not written for, the pre-integration depth table at exact zeros and ones)."""
+
+import os
+import signal
+import threading
+import time
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import rcq.cli as cli
+from rcq.errors import native_work
+
+T = mi.ScalarTransform4f
+
+# ---------------------------------------------------------------------------------------------------------
+# 1. the watching thread (rcq.cli._watch_signals), driven through its pipe: no process is signalled or ended
+
+
+def _watch(monkeypatch, work, grace=0.2, signum=signal.SIGINT):
+    """Run the watcher on a pipe holding ``signum``'s byte while ``work()`` runs in this thread; what
+    ``_stop_now`` was called with (the process is not ended: it is replaced)."""
+    stops = []
+    monkeypatch.setattr(cli, "_stop_now", lambda terminated, g: stops.append((terminated, g)))
+    r, w = os.pipe()
+    watcher = threading.Thread(target=cli._watch_signals, args=(r, grace), daemon=True)
+    try:
+        work(lambda: os.write(w, bytes([signum])), watcher)
+    finally:
+        os.close(w)
+        watcher.join(5)
+    assert not watcher.is_alive()  # the write end closed: the watcher returns and closes its end
+    with pytest.raises(OSError):
+        os.fstat(r)
+    return stops
+
+
+def _stuck(seconds):
+    def work(send, watcher):
+        with native_work():
+            watcher.start()
+            send()
+            time.sleep(seconds)  # the "kernel"
+    return work
+
+
+def test_a_render_still_running_past_the_grace_is_stopped_with_its_signal(monkeypatch):
+    """A user's ``rcq render`` of a dense volpath medium gets Ctrl-C (Python's own handler) or SIGTERM
+    (rcq's ``_on_sigterm``) and the kernel goes on: the watcher stops the process once the grace (0.2 s here)
+    has passed, as interrupted (130) or terminated (143). Held before this review; the baseline for the
+    tests below."""
+    prev = signal.signal(signal.SIGTERM, cli._on_sigterm)
+    try:
+        assert _watch(monkeypatch, _stuck(0.8)) == [(False, 0.2)]
+        assert _watch(monkeypatch, _stuck(0.8), signum=signal.SIGTERM) == [(True, 0.2)]
+    finally:
+        signal.signal(signal.SIGTERM, prev)
+
+
+def test_a_render_that_returns_within_the_grace_is_left_to_unwind(monkeypatch):
+    """The kernel returns 0.05 s after the Ctrl-C, inside the grace of 0.5 s: nothing is stopped (the main
+    thread's KeyboardInterrupt unwinds as before). A Ctrl-C outside any render (native_work.active 0) is
+    never watched. Both held."""
+    assert _watch(monkeypatch, _stuck(0.05), grace=0.5) == []
+
+    def idle(send, watcher):
+        watcher.start()
+        send()
+        time.sleep(0.4)
+    assert _watch(monkeypatch, idle) == []
+
+
+def test_nested_native_work_watches_the_innermost_call(monkeypatch):
+    """native_work inside native_work (a render inside a marked sequence): a signal in the inner call, which
+    returns within the grace while the outer one goes on, stops nothing (the main thread is back in Python,
+    where the KeyboardInterrupt is raised); the outer call's number is back in ``active`` after it. Held."""
+    def work(send, watcher):
+        with native_work() as outer:
+            outer_id = native_work.active
+            with native_work():
+                watcher.start()
+                send()
+                time.sleep(0.05)
+            assert native_work.active == outer_id
+            time.sleep(0.6)
+        assert native_work.active == 0 and outer is not None
+    assert _watch(monkeypatch, work, grace=0.2) == []
+
+
+def test_a_programs_own_sigint_handler_is_not_overruled(monkeypatch):
+    """A program calls ``rcq.cli.main(["render", ...])`` with its own SIGINT handler (one that notes the
+    Ctrl-C and lets the work finish: "stop after this image"). Python's C handler writes the wakeup fd for
+    every handled signal, so before this review the watcher stopped the whole program 3 s into a long render
+    (os._exit(130): the program's handler ran never, its other work lost): ``_stop_now`` was called once here.
+    Now only a signal whose handler raises the interrupt rcq unwinds by (Python's default_int_handler,
+    rcq's _on_sigterm) is watched: not called. The same for a SIGTERM handler of the program's own."""
+    noted = []
+    prev_int = signal.signal(signal.SIGINT, lambda *_: noted.append("int"))
+    prev_term = signal.signal(signal.SIGTERM, lambda *_: noted.append("term"))
+    try:
+        assert _watch(monkeypatch, _stuck(0.6)) == []
+        assert _watch(monkeypatch, _stuck(0.6), signum=signal.SIGTERM) == []
+    finally:
+        signal.signal(signal.SIGINT, prev_int)
+        signal.signal(signal.SIGTERM, prev_term)
+
+
+def test_a_wakeup_fd_already_in_use_is_left_as_it_was():
+    """A program (asyncio's loop, for one) holds Python's wakeup fd and calls rcq's command: rcq sets no
+    watcher, and the program's fd is the wakeup fd during and after the command; with none set before, none
+    after. Held."""
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    before = signal.set_wakeup_fd(w)
+    try:
+        threads = threading.active_count()
+        with cli._stuck_renders_stopped():
+            assert signal.set_wakeup_fd(w) == w  # still the program's (set back to itself)
+            assert threading.active_count() == threads
+        assert signal.set_wakeup_fd(w) == w
+    finally:
+        signal.set_wakeup_fd(before)
+        os.close(r)
+        os.close(w)
+    assert before == -1
+    with cli._stuck_renders_stopped():
+        pass
+    assert signal.set_wakeup_fd(-1) == -1
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 2. the null-collision estimate on scenes it was not written for: never an error
+
+
+def _grid8():
+    g = np.full((8, 8, 8, 1), 0.5, np.float32)
+    g[0, 0, 0, 0] = 100.0
+    return g
+
+
+def _medium(grid, to_world=None):
+    return {"type": "heterogeneous", "scale": 4.0, "albedo": 0.0,
+            "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(grid), "accel": False,
+                        "to_world": to_world or T().translate([-1, -1, -1]).scale(2)}}
+
+
+def _film(**kw):
+    return dict({"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}, **kw)
+
+
+LOOK = T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])
+CUBE = {"cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": _medium(_grid8())}}
+SCENES = {
+    "orthographic": ({"type": "orthographic", "to_world": LOOK.scale([1.5, 1.5, 1]), "film": _film()}, CUBE),
+    "thinlens": ({"type": "thinlens", "fov": 40, "aperture_radius": 0.1, "focus_distance": 4, "to_world": LOOK,
+                  "film": _film()}, CUBE),
+    "crop window": ({"type": "perspective", "fov": 40, "to_world": LOOK,
+                     "film": _film(crop_offset_x=0, crop_offset_y=0, crop_width=3, crop_height=5)}, CUBE),
+    "camera inside": ({"type": "perspective", "fov": 40, "film": _film(),
+                       "to_world": T().look_at(origin=[0, 0, 0], target=[0, 0, -1], up=[0, 1, 0])}, CUBE),
+    "two media": ({"type": "perspective", "fov": 40, "to_world": LOOK, "film": _film()},
+                  {"a": {"type": "cube", "to_world": T().translate([-0.5, -0.5, -0.5]).scale(0.5),
+                         "bsdf": {"type": "null"}, "interior": _medium(_grid8(), T().translate([-1, -1, -1]))},
+                   "b": {"type": "cube", "to_world": T().translate([0.5, 0.5, 0.5]).scale(0.5),
+                         "bsdf": {"type": "null"}, "interior": _medium(_grid8(), T())}}),
+    "rgb sigma_t": ({"type": "perspective", "fov": 40, "to_world": LOOK, "film": _film()},
+                    {"cube": {"type": "cube", "bsdf": {"type": "null"},
+                              "interior": _medium(np.concatenate([_grid8(), 0.5 * _grid8(), 2 * _grid8()], axis=3))}}),
+    "homogeneous": ({"type": "perspective", "fov": 40, "to_world": LOOK, "film": _film()},
+                    {"cube": {"type": "cube", "bsdf": {"type": "null"},
+                              "interior": {"type": "homogeneous", "sigma_t": 1.0, "scale": 1e7}}}),
+    "radiancemeter": ({"type": "radiancemeter", "origin": [0, 0, 4], "direction": [0, 0, -1],
+                       "film": _film(width=1, height=1)}, CUBE),
+}
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+@pytest.mark.parametrize("name", list(SCENES))
+def test_the_estimate_on_other_cameras_and_media_warns_or_stays_quiet(name):
+    """volpath's null-collision estimate (rcq.analysis.collisions) on a scene of each kind: an 8^3 grid of 0.5
+    (scale 4, majorant 400 from one voxel of 100) seen by an orthographic, thin-lens, cropped, or inside
+    camera, two such media, an RGB grid whose channels differ (rcq cannot read it: quiet), a homogeneous
+    medium at scale 1e7 (no null collisions: quiet), a radiancemeter's one ray. Each returns an estimate or
+    None, never an error; where a ray crosses a whole box along an axis its count is the closed form of
+    tests/test_review73 (398 (1 - e^-4) / 2 = 195.4), the camera inside sees half the chord
+    (398 (1 - e^-2) / 2 = 172.1) on its central rays, and the crop window's pixels are the window's (3x5).
+    All held."""
+    import math
+
+    from rcq.analysis.collisions import render_estimate, render_warning
+
+    sensor, shapes = SCENES[name]
+    scene = mi.load_dict({"type": "scene", "sensor": sensor, **shapes})
+    est = render_estimate(scene, 16)
+    warning = render_warning(scene, mi.load_dict({"type": "volpath"}), 16)
+    assert warning is None  # 8x8 at 16 spp: well under a minute
+    if name in ("rgb sigma_t", "homogeneous"):
+        assert est is None
+        return
+    assert est is not None and np.isfinite(est["total"]) and est["per_path"] > 0
+    full = 398.0 * (1 - math.exp(-4.0)) / 2.0
+    if name == "radiancemeter":
+        assert est["per_path"] == pytest.approx(full, rel=1e-3)
+    if name == "orthographic":  # parallel rays along z: each of the box's pixels crosses it whole
+        assert est["per_path"] == pytest.approx(full, rel=1e-3)
+    if name == "camera inside":
+        assert 398.0 * (1 - math.exp(-2.0)) / 2.0 * 0.99 < est["per_path"] < full
+    if name == "crop window":
+        assert est["pixels"] == (3, 5)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 3. the pre-integration depth table at exact zeros and ones
+
+
+@pytest.mark.parametrize("value", [0.0, 0.42, 1.0])
+def test_partial_segments_of_exactly_opaque_and_transparent_entries(value):
+    """A grid of one exact value (0, 0.42 or 1: the TF's ends and between) under a TF of opacity exactly 1
+    or exactly 0 there, pre-integrated at f = 0.5, crossed by chords of 0 to 2 steps (partial segments down
+    to 1e-6 of a step take their optical depth from the depth table's log-sum-exp, whose entries are capped
+    at 1e30). Opacity 1: every chord of positive length is opaque (T = 0, colour the TF's 1, no NaN from
+    1e30 - 1e30); opacity 0: T = 1 and colour 0 exactly; the empty chord: T = 1. Held."""
+    from rcq.march.march import march
+    from rcq.optics.transfer import LinearTF
+    from rcq.options import RaycastOptions
+    from rcq.renderer import make_plan
+    from rcq.volume.grid import Grid
+
+    M = np.eye(4)
+    M[:3, :3] *= 0.5
+    M[:3, 3] = 0.5
+    grid = Grid(data=np.full((12, 12, 12), value, np.float32), to_local=M)
+    grid.store()
+    h = grid.voxel_length
+    L = np.array([0.0, 1e-6, 0.003, 0.1, 0.9, 2.0]) * (h / 0.5)
+    d = np.tile(np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0), (len(L), 1))
+    o = np.stack([1.0 - L / np.sqrt(2.0), np.zeros(len(L)), -np.ones(len(L))], 1) - 3.0 * d
+    for alpha in (1.0, 0.0):
+        tf = LinearTF(np.array([[0, 1, 1, 1, alpha], [1, 1, 1, 1, alpha]], float))
+        opts = RaycastOptions(tf=tf, order="preintegrated", termination=0.0, preintegration_table=64,
+                              samples_per_voxel=0.5)
+        C, Tr, _ = march(make_plan(grid, opts), mi.Point3f(*o.T.astype(np.float32)),
+                         mi.Vector3f(*d.T.astype(np.float32)), mi.Float(np.inf), True)
+        C, Tr = np.array(C, np.float64).T, np.array(Tr, np.float64)
+        assert np.isfinite(C).all() and np.isfinite(Tr).all()
+        want_T = np.where(L > 0, 1.0 - alpha, 1.0)
+        np.testing.assert_array_equal(Tr, want_T)
+        np.testing.assert_allclose(C, (1.0 - want_T)[:, None] * np.ones(3), atol=1e-6)
