@@ -248,3 +248,97 @@ def test_partial_segments_of_exactly_opaque_and_transparent_entries(value):
         want_T = np.where(L > 0, 1.0 - alpha, 1.0)
         np.testing.assert_array_equal(Tr, want_T)
         np.testing.assert_allclose(C, (1.0 - want_T)[:, None] * np.ones(3), atol=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 4. memory estimates of a 512^3 grid (arithmetic only: available_memory is replaced, nothing is allocated)
+
+
+def test_memory_estimates_of_a_512_cubed_grid(monkeypatch):
+    """A user loads a 512^3 scan (134,217,728 voxels). rcq's own storage on LLVM: 4.5 bytes a voxel
+    (GRID_BYTES) + 20 MiB for the first render = 603,979,776 + 20,971,520 = 624,951,296 bytes (0.58 GiB;
+    CUDA, with its host copy, 8.5 bytes a voxel: 1,161,822,208); refused at one byte less available, not at
+    that. Its .vol (one channel) 8.5 bytes a voxel + 20 MiB = 1,161,822,208 bytes; order=pre's RGBA grid
+    over the padded 518^3 (138,991,832 voxels) at 24 bytes = 3,335,803,968. The data format (float16,
+    uint8) is not part of either estimate: review74 measured 4.2 to 4.5 bytes a voxel in float16 and
+    2.5 + 78 MiB in uint8, so the uint8 figure at 512^3 (417 MB) is 1.5 times under the estimate (a
+    refusal on the safe side). Held."""
+    import struct
+
+    import rcq.io.volfile as volfile
+    import rcq.volume.grid as grid
+    from rcq.errors import OptionError, SceneError
+
+    voxels = 512**3
+    assert voxels == 134_217_728
+    need = 603_979_776 + 20_971_520
+    for avail, refused in ((need - 1, True), (need, False)):
+        monkeypatch.setattr(volfile, "available_memory", lambda a=avail: a)
+        if refused:
+            with pytest.raises(SceneError, match=r"512x512x512 grid needs about 0\.6 GiB .*4\.5 bytes per voxel"):
+                grid._check_memory((512, 512, 512, 1))
+        else:
+            grid._check_memory((512, 512, 512, 1))
+    monkeypatch.setattr(grid.mi, "variant", lambda: "cuda_ad_rgb")
+    monkeypatch.setattr(volfile, "available_memory", lambda: 1_161_822_208 - 1)
+    with pytest.raises(SceneError, match=r"8\.5 bytes per voxel"):
+        grid._check_memory((512, 512, 512, 1))
+    monkeypatch.undo()
+
+    pre = 518**3 * 24
+    assert pre == 3_335_803_968
+    monkeypatch.setattr(volfile, "available_memory", lambda: pre - 1)
+    monkeypatch.setattr(grid.dr, "flush_malloc_cache", lambda: None)
+    with pytest.raises(OptionError, match=r"about 3\.1 GiB more \(24 bytes per voxel\)"):
+        grid.check_pre_memory((512, 512, 512))
+    monkeypatch.setattr(volfile, "available_memory", lambda: pre)
+    grid.check_pre_memory((512, 512, 512))
+    monkeypatch.undo()
+
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:  # a header alone: check_vol refuses on the size before the data
+        path = os.path.join(tmp, "big.vol")
+        with open(path, "wb") as fh:
+            fh.write(b"VOL" + struct.pack("<BiiiiiffffffB", 3, 1, 512, 512, 512, 1, 0, 0, 0, 1, 1, 1, 0)[:-1])
+        with pytest.raises(SceneError, match=r"needs about 1\.1 GiB \(8\.5 bytes per voxel"):
+            volfile.check_vol(path, memory=1_161_822_208 - 1)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 5. the nested-media warning on touching, coincident and adjacent shapes: no false alarms
+
+
+def _media_scene(shapes):
+    d = {"type": "scene", "m1": {"type": "homogeneous", "id": "m1", "sigma_t": 1.0},
+         "m2": {"type": "homogeneous", "id": "m2", "sigma_t": 1.0}}
+    return mi.load_dict({**d, **shapes})
+
+
+def _ref(i):
+    return {"type": "ref", "id": i}
+
+
+NOT_NESTED = {
+    "coincident cubes": {"b": {"type": "cube"}},
+    "adjacent cubes sharing a face": {"b": {"type": "cube", "to_world": T().translate([2, 0, 0])}},
+    "a cube in the sphere's box, outside the sphere": {
+        "b": {"type": "cube", "to_world": T().translate([0.9, 0.9, 0.9]).scale(0.1)}},
+    "nested, its exterior given": {"b": {"type": "sphere", "radius": 0.5, "exterior": _ref("m1")}},
+}
+
+
+@pytest.mark.parametrize("name", list(NOT_NESTED))
+def test_the_nested_media_warning_raises_no_false_alarm(name):
+    """Shape 'a' (a unit cube, or a unit sphere for the third case) with medium m1 and shape 'b' with m2:
+    coincident with it, beside it sharing a face, in a corner of the sphere's bounding box but outside the
+    sphere, or nested inside and naming m1 as its exterior. None is a shape whose rays lose m1: no warning.
+    A sphere of radius 0.5 nested without the exterior is warned of (the check is live). Held."""
+    from rcq.march.extent import unnested_interiors
+
+    outer = {"type": "sphere" if "sphere" in name else "cube", "bsdf": {"type": "null"}, "interior": _ref("m1")}
+    b = {**NOT_NESTED[name]["b"], "bsdf": {"type": "null"}, "interior": _ref("m2")}
+    assert unnested_interiors(_media_scene({"a": outer, "b": b})) == []
+    nested = {"type": "sphere", "radius": 0.5, "bsdf": {"type": "null"}, "interior": _ref("m2")}
+    got = unnested_interiors(_media_scene({"a": outer, "b": nested}))
+    assert [(s.id(), o.id()) for s, o in got] == [("b", "a")]
