@@ -342,3 +342,39 @@ def test_the_nested_media_warning_raises_no_false_alarm(name):
     nested = {"type": "sphere", "radius": 0.5, "bsdf": {"type": "null"}, "interior": _ref("m2")}
     got = unnested_interiors(_media_scene({"a": outer, "b": nested}))
     assert [(s.id(), o.id()) for s, o in got] == [("b", "a")]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 6. rcq render's dense-medium warning: the media's bound before any grid is read
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_the_warning_reads_no_grid_where_the_media_bound_it_below_the_threshold(monkeypatch):
+    """A user renders a scene with volpath (``rcq render scene.xml`` of its own volpath): before the render,
+    rcq estimated its null collisions by reading every grid as raycast does, lookup and all: 0.9 s and 61 MiB
+    of peak memory more at 192^3 (review84, measured), about 1 GiB at 512^3, for a warning that was then
+    silent. Now the media's bound (majorant x the diagonal of sigma_t's box, summed: here 4 x 100 x 2 sqrt(3)
+    = 1386 a path at most, 8x8 at 1 spp: 8.9e4 null collisions, 0.03 s at 3e6 a second) comes first and the
+    grids are not read (render_estimate not called) where it is under the warning's 60 s; the bound is at
+    least the estimate's per_path on every scene of section 2; and absorb.xml at scale 1e7 (bound 1.7e7 a
+    path) still reads them and warns."""
+    import rcq.analysis.collisions as col
+    import rcq.scenes
+    from rcq.io.scene import load_scene_with
+
+    vp = mi.load_dict({"type": "volpath"})
+    for name, (sensor, shapes) in SCENES.items():
+        scene = mi.load_dict({"type": "scene", "sensor": sensor, **shapes})
+        est = col.render_estimate(scene, 1)
+        bound = col.per_path_bound(scene)
+        assert bound is not None, name
+        if est is not None:
+            assert est["per_path"] <= bound, (name, est, bound)
+    scene = mi.load_dict({"type": "scene", "sensor": SCENES["thinlens"][0], **CUBE})
+    assert col.per_path_bound(scene) == pytest.approx(400 * 2 * np.sqrt(3), rel=1e-6)
+    called = []
+    real = col.render_estimate
+    monkeypatch.setattr(col, "render_estimate", lambda *a, **k: called.append(a) or real(*a, **k))
+    assert col.render_warning(scene, vp, 1) is None and called == []
+    dense = load_scene_with(rcq.scenes.path("absorb.xml"), {"scale": "1e7", "res": "32"})
+    assert col.render_warning(dense, vp, 64).startswith("volpath is expected") and len(called) == 1

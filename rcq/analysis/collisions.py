@@ -168,6 +168,33 @@ def render_estimate(scene, spp: int, sensor: int = 0) -> dict | None:
             "medium": dense.shape_id or "(no id)", "scale": float(dense.scale), "pixels": (W, H), "spp": int(spp)}
 
 
+def per_path_bound(scene) -> float | None:
+    """An upper bound of :func:`render_estimate`'s ``per_path`` from the media alone, no grid read: the sum over
+    the shapes' heterogeneous media of the majorant times the diagonal of its ``sigma_t`` volume's world box
+    (``Volume::bbox``: a chord through the grid's box is no longer, and a null collision's rate, the majorant
+    minus sigma_t, is at most the majorant). None where a medium's volume is not found."""
+    total = 0.0
+    for sh in scene.shapes():
+        m = sh.interior_medium() if sh.is_medium_transition() else None
+        if m is None or m.class_name() != "HeterogeneousMedium":  # a homogeneous one makes none
+            continue
+        params = mi.traverse(m)
+        if "sigma_t.data" in params:
+            vol = params.properties["sigma_t.data"][2]
+        else:
+            key = next((k for k in params.keys() if k.startswith("sigma_t.value.")), None)
+            vol = None if key is None else params.hierarchy.get(params.properties[key][2], (None, 0))[0]
+        if not isinstance(vol, mi.Volume):
+            return None
+        box = vol.bbox()
+        diagonal = float(np.linalg.norm(np.array(box.max, np.float64) - np.array(box.min, np.float64)))
+        mu = float(np.max(np.asarray(m.get_majorant(dr.zeros(mi.MediumInteraction3f)))))
+        if not (np.isfinite(diagonal) and np.isfinite(mu)):
+            return None
+        total += max(mu, 0.0) * diagonal
+    return total
+
+
 def render_warning(scene, integrator, spp: int, sensor: int = 0) -> str | None:
     """What ``rcq render`` says before volpath (or prbvolpath) starts a render that :func:`render_estimate`
     expects to spend over :data:`WARN_SECONDS` on null collisions (at :data:`RATE_FAST`), at over
@@ -176,6 +203,14 @@ def render_warning(scene, integrator, spp: int, sensor: int = 0) -> str | None:
     name = DELTA_TRACKERS.get(integrator.class_name()) or DELTA_TRACKERS.get(type(integrator).__name__)
     if name is None:
         return None
+    # the media's bound first (review84: the estimate reads every grid as raycast does, its lookup made: 0.9 s
+    # and 61 MiB more at 192^3 before any volpath render, about 1 GiB at 512^3, where the bound says no warning)
+    bound = per_path_bound(scene)
+    if bound is not None:
+        W, H = (int(v) for v in scene.sensors()[sensor].film().crop_size())
+        bound *= 1.0 + 1e-6  # the estimate's float64 sums
+        if bound <= WARN_PER_PATH or bound * W * H * int(spp) / RATE_FAST <= WARN_SECONDS:
+            return None
     with warnings.catch_warnings():  # the estimate reads the media as raycast does: its warnings are not volpath's
         warnings.simplefilter("ignore")
         est = render_estimate(scene, spp, sensor)
