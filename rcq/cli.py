@@ -187,10 +187,10 @@ def _stuck_renders_stopped():
         yield
         return
     r, w = os.pipe()
-    os.set_blocking(w, False)
-    try:
+    try:  # os.set_blocking: Unix only before Python 3.12 (review84: every command failed on Windows' 3.10, 3.11)
+        os.set_blocking(w, False)
         previous = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
-    except (ValueError, OSError):
+    except (ValueError, OSError, AttributeError):
         previous = None
     if previous != -1:  # someone else's (or none could be set): left as it was
         if previous is not None:

@@ -378,3 +378,20 @@ def test_the_warning_reads_no_grid_where_the_media_bound_it_below_the_threshold(
     assert col.render_warning(scene, vp, 1) is None and called == []
     dense = load_scene_with(rcq.scenes.path("absorb.xml"), {"scale": "1e7", "res": "32"})
     assert col.render_warning(dense, vp, 64).startswith("volpath is expected") and len(called) == 1
+
+
+def test_a_python_without_os_set_blocking_runs_the_command_unwatched(monkeypatch):
+    """rcq on Windows under Python 3.10 or 3.11 (pyproject: >= 3.10), whose os module has no set_blocking
+    (Unix only until 3.12, CPython gh-101881): every command entered ``_stuck_renders_stopped``, whose
+    ``os.set_blocking(w, False)`` raised AttributeError outside its try: "rcq: error: module 'os' has no
+    attribute 'set_blocking'" for ``rcq render`` and every other command. Now the command runs without the
+    watcher (as where the wakeup fd cannot be set), no fd left open and no wakeup fd set."""
+    monkeypatch.delattr(os, "set_blocking")
+    fds = len(os.listdir("/proc/self/fd")) if os.path.isdir("/proc/self/fd") else None
+    ran = []
+    with cli._stuck_renders_stopped():
+        ran.append(True)
+    assert ran == [True]
+    assert signal.set_wakeup_fd(-1) == -1
+    if fds is not None:
+        assert len(os.listdir("/proc/self/fd")) == fds
