@@ -395,3 +395,43 @@ def test_a_python_without_os_set_blocking_runs_the_command_unwatched(monkeypatch
     assert signal.set_wakeup_fd(-1) == -1
     if fds is not None:
         assert len(os.listdir("/proc/self/fd")) == fds
+
+
+_SPECTRAL_GREY_CHILD = r"""
+import json, sys
+import numpy as np
+import rcq
+rcq.set_variant("llvm_ad_spectral")
+import mitsuba as mi
+from rcq.io.volfile import write_vol
+from rcq.volume.grid import _spectral_grey
+rng = np.random.default_rng(1)
+v = np.concatenate([rng.uniform(1e-8, 1e4, 20000), np.logspace(-8, 30, 20000), rng.uniform(1e-8, 1, 20000)])
+v = v.astype(np.float32)[:39 ** 3].reshape(39, 39, 39, 1)
+path = sys.argv[1] + "/g3.vol"
+write_vol(path, np.repeat(v, 3, axis=-1))
+d = np.array(mi.traverse(mi.load_dict({"type": "gridvolume", "filename": path}))["data"])
+g = _spectral_grey(d, "sigma_t")
+print(json.dumps({"c01": int(np.count_nonzero(d[..., :2])), "c2": float(np.abs(d[..., 2]).max()),
+                  "rel": float(np.max(np.abs(g[..., 0] - v[..., 0]) / v[..., 0]))}))
+"""
+
+
+def test_grey_grids_of_every_magnitude_decode_in_a_spectral_variant(tmp_path):
+    """A user renders in llvm_ad_spectral a .vol of 3 equal channels whose values run from 1e-8 to 1e30
+    (59,319 voxels: uniform to 1e4, log-spaced to 1e30, uniform to 1): Mitsuba's upsampled coefficients are
+    exactly 0 in the first two channels of every voxel and at most 5.96e-8 in the third (under
+    SPECTRAL_GREY_COEFF, 1e-6), so none is refused as coloured, and _spectral_grey gives back each value within
+    1.2e-7 relatively (float32 rounding of scale/2 times Mitsuba's 0.5 +- 1.5e-8). Held."""
+    import json
+    import subprocess
+    import sys
+
+    if "llvm_ad_spectral" not in mi.variants():
+        pytest.skip("this Mitsuba build has no llvm_ad_spectral")
+    run = subprocess.run([sys.executable, "-c", _SPECTRAL_GREY_CHILD, str(tmp_path)], capture_output=True,
+                         text=True, timeout=300, env={**os.environ, "PYTHONPATH": os.path.dirname(
+                             os.path.dirname(os.path.abspath(cli.__file__)))})
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    assert out["c01"] == 0 and out["c2"] <= 1e-6 and out["rel"] < 2.5e-7, out
