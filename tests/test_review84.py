@@ -435,3 +435,18 @@ def test_grey_grids_of_every_magnitude_decode_in_a_spectral_variant(tmp_path):
     assert run.returncode == 0, run.stderr[-3000:]
     out = json.loads(run.stdout.strip().splitlines()[-1])
     assert out["c01"] == 0 and out["c2"] <= 1e-6 and out["rel"] < 2.5e-7, out
+
+
+def test_the_estimates_rays_of_an_offset_crop_window_are_the_full_films_pixels_there():
+    """The estimate's rays (rcq.analysis.offsets.pixel_rays, sample_ray at (x + 0.5) / crop width) of a film
+    8x8 cropped to 3x4 at offset (5, 2): Mitsuba's projective cameras map the unit square onto the crop
+    window, so they are exactly the full film's rays of columns 5 to 7, rows 2 to 5 (difference 0.0). Held."""
+    from rcq.analysis.offsets import pixel_rays
+
+    def scene(**film):
+        return mi.load_dict({"type": "scene", "sensor": {"type": "perspective", "fov": 40, "to_world": LOOK,
+                                                         "film": _film(**film)}})
+    _, full, _ = pixel_rays(scene())
+    _, crop, (H, W) = pixel_rays(scene(crop_offset_x=5, crop_offset_y=2, crop_width=3, crop_height=4))
+    assert (H, W) == (4, 3)
+    np.testing.assert_array_equal(crop, full.reshape(8, 8, 3)[2:6, 5:8].reshape(-1, 3))
