@@ -450,3 +450,36 @@ def test_the_estimates_rays_of_an_offset_crop_window_are_the_full_films_pixels_t
     _, crop, (H, W) = pixel_rays(scene(crop_offset_x=5, crop_offset_y=2, crop_width=3, crop_height=4))
     assert (H, W) == (4, 3)
     np.testing.assert_array_equal(crop, full.reshape(8, 8, 3)[2:6, 5:8].reshape(-1, 3))
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_the_warning_is_silent_where_the_camera_rays_never_reach_the_medium():
+    """A user renders with volpath a dense medium (8^3 grid of 0.5 with one voxel of 1e6, scale 4: majorant
+    4e6) at 64x64 and 16 spp. In full view: 1.58e6 null collisions a path, warned of (held). Behind an opaque
+    diffuse rectangle that covers the whole view, or with the camera's far_clip (2) short of the box (which
+    starts at 3): volpath's camera rays end at the wall or escape, and make none; before this review the
+    estimate followed them through the wall and past the clip, 1.58e6 a path, and warned of hours of null
+    collisions. Now both are silent (None), and a null-BSDF wall (volpath passes through it) still warns."""
+    from rcq.analysis.collisions import render_estimate, render_warning
+
+    g = np.full((8, 8, 8, 1), 0.5, np.float32)
+    g[0, 0, 0, 0] = 1e6
+
+    def scene(extra, far=1e4):
+        return mi.load_dict({
+            "type": "scene", **extra,
+            "sensor": {"type": "perspective", "fov": 40, "far_clip": far, "to_world": LOOK,
+                       "film": _film(width=64, height=64)},
+            "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": _medium(g)}})
+
+    def wall(bsdf):
+        return {"wall": {"type": "rectangle", "to_world": T().translate([0, 0, 2]).scale(3), "bsdf": {"type": bsdf}}}
+
+    vp = mi.load_dict({"type": "volpath"})
+    plain = scene({})
+    assert render_estimate(plain, 16)["per_path"] == pytest.approx(1.58e6, rel=0.01)
+    assert render_warning(plain, vp, 16) is not None
+    assert render_warning(scene(wall("null")), vp, 16) is not None
+    assert render_estimate(scene(wall("diffuse")), 16) is None
+    assert render_warning(scene(wall("diffuse")), vp, 16) is None
+    assert render_warning(scene({}, far=2.0), vp, 16) is None

@@ -158,6 +158,8 @@ def render_estimate(scene, spp: int, sensor: int = 0) -> dict | None:
         n += null_collisions_along(g, o, d)
         t0, t1 = box_chords(g, o, d)
         met |= t1 > t0
+    stopped = _camera_ray_stopped(scene, sensor, pick, W, H)
+    n[stopped], met[stopped] = 0.0, False
     if not met.any():
         return None
     per_pixel = float(n.mean())  # over the film (0 where the rays miss every box)
@@ -193,6 +195,38 @@ def per_path_bound(scene) -> float | None:
             return None
         total += max(mu, 0.0) * diagonal
     return total
+
+
+#: the most opaque shapes :func:`_camera_ray_stopped` tells apart (a scene of more: no ray taken as stopped)
+STOP_SHAPES = 64
+
+
+def _camera_ray_stopped(scene, sensor: int, pick: np.ndarray, W: int, H: int) -> np.ndarray:
+    """Per picked pixel (row-major indices ``pick`` of the W x H film): whether volpath's camera ray ends before
+    any medium: it meets no surface within its ``maxt`` (the sensor's far_clip: the path escapes), or its first
+    surface is an opaque one (no medium's boundary, not a null-BSDF shape: the path goes on only by scattering
+    off it, which the camera ray's count leaves out as it leaves out shadow rays). review84: an opaque wall in
+    front of a dense medium, or a far_clip short of it, was warned of at 1.58e6 null collisions a path where
+    volpath's camera rays make none. All False where anything fails or the scene has over
+    :data:`STOP_SHAPES` opaque shapes."""
+    from rcq.volume.grid import invisible_shape
+
+    none = np.zeros(pick.size, bool)
+    try:
+        opaque = [sh for sh in scene.shapes() if not sh.is_medium_transition() and not invisible_shape(sh)]
+        if len(opaque) > STOP_SHAPES:
+            return none
+        y, x = np.divmod(pick, W)
+        pos = mi.Point2f(((x + 0.5) / W).astype(np.float32), ((y + 0.5) / H).astype(np.float32))
+        ray, _ = scene.sensors()[sensor].sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
+        si = scene.ray_intersect(ray)
+        stop = ~si.is_valid()
+        for sh in opaque:
+            stop |= si.is_valid() & (si.shape == mi.ShapePtr(sh))
+        out = np.array(stop, dtype=bool).ravel()
+        return out if out.shape == none.shape else none
+    except Exception:  # noqa: BLE001 - an estimate to warn by: the rays as before
+        return none
 
 
 def render_warning(scene, integrator, spp: int, sensor: int = 0) -> str | None:
