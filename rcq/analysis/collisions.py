@@ -158,6 +158,8 @@ def render_estimate(scene, spp: int, sensor: int = 0) -> dict | None:
         n += null_collisions_along(g, o, d)
         t0, t1 = box_chords(g, o, d)
         met |= t1 > t0
+    stopped = _camera_ray_stopped(scene, sensor, pick, W, H)
+    n[stopped], met[stopped] = 0.0, False
     if not met.any():
         return None
     per_pixel = float(n.mean())  # over the film (0 where the rays miss every box)
@@ -168,6 +170,65 @@ def render_estimate(scene, spp: int, sensor: int = 0) -> dict | None:
             "medium": dense.shape_id or "(no id)", "scale": float(dense.scale), "pixels": (W, H), "spp": int(spp)}
 
 
+def per_path_bound(scene) -> float | None:
+    """An upper bound of :func:`render_estimate`'s ``per_path`` from the media alone, no grid read: the sum over
+    the shapes' heterogeneous media of the majorant times the diagonal of its ``sigma_t`` volume's world box
+    (``Volume::bbox``: a chord through the grid's box is no longer, and a null collision's rate, the majorant
+    minus sigma_t, is at most the majorant). None where a medium's volume is not found."""
+    total = 0.0
+    for sh in scene.shapes():
+        m = sh.interior_medium() if sh.is_medium_transition() else None
+        if m is None or m.class_name() != "HeterogeneousMedium":  # a homogeneous one makes none
+            continue
+        params = mi.traverse(m)
+        if "sigma_t.data" in params:
+            vol = params.properties["sigma_t.data"][2]
+        else:
+            key = next((k for k in params.keys() if k.startswith("sigma_t.value.")), None)
+            vol = None if key is None else params.hierarchy.get(params.properties[key][2], (None, 0))[0]
+        if not isinstance(vol, mi.Volume):
+            return None
+        box = vol.bbox()
+        diagonal = float(np.linalg.norm(np.array(box.max, np.float64) - np.array(box.min, np.float64)))
+        mu = float(np.max(np.asarray(m.get_majorant(dr.zeros(mi.MediumInteraction3f)))))
+        if not (np.isfinite(diagonal) and np.isfinite(mu)):
+            return None
+        total += max(mu, 0.0) * diagonal
+    return total
+
+
+#: the most opaque shapes :func:`_camera_ray_stopped` tells apart (a scene of more: no ray taken as stopped)
+STOP_SHAPES = 64
+
+
+def _camera_ray_stopped(scene, sensor: int, pick: np.ndarray, W: int, H: int) -> np.ndarray:
+    """Per picked pixel (row-major indices ``pick`` of the W x H film): whether volpath's camera ray ends before
+    any medium: it meets no surface within its ``maxt`` (the sensor's far_clip: the path escapes), or its first
+    surface is an opaque one (no medium's boundary, not a null-BSDF shape: the path goes on only by scattering
+    off it, which the camera ray's count leaves out as it leaves out shadow rays). review84: an opaque wall in
+    front of a dense medium, or a far_clip short of it, was warned of at 1.58e6 null collisions a path where
+    volpath's camera rays make none. All False where anything fails or the scene has over
+    :data:`STOP_SHAPES` opaque shapes."""
+    from rcq.volume.grid import invisible_shape
+
+    none = np.zeros(pick.size, bool)
+    try:
+        opaque = [sh for sh in scene.shapes() if not sh.is_medium_transition() and not invisible_shape(sh)]
+        if len(opaque) > STOP_SHAPES:
+            return none
+        y, x = np.divmod(pick, W)
+        pos = mi.Point2f(((x + 0.5) / W).astype(np.float32), ((y + 0.5) / H).astype(np.float32))
+        ray, _ = scene.sensors()[sensor].sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
+        si = scene.ray_intersect(ray)
+        stop = ~si.is_valid()
+        for sh in opaque:
+            stop |= si.is_valid() & (si.shape == mi.ShapePtr(sh))
+        out = np.array(stop, dtype=bool).ravel()
+        return out if out.shape == none.shape else none
+    except Exception:  # noqa: BLE001 - an estimate to warn by: the rays as before
+        return none
+
+
 def render_warning(scene, integrator, spp: int, sensor: int = 0) -> str | None:
     """What ``rcq render`` says before volpath (or prbvolpath) starts a render that :func:`render_estimate`
     expects to spend over :data:`WARN_SECONDS` on null collisions (at :data:`RATE_FAST`), at over
@@ -176,6 +237,14 @@ def render_warning(scene, integrator, spp: int, sensor: int = 0) -> str | None:
     name = DELTA_TRACKERS.get(integrator.class_name()) or DELTA_TRACKERS.get(type(integrator).__name__)
     if name is None:
         return None
+    # the media's bound first (review84: the estimate reads every grid as raycast does, its lookup made: 0.9 s
+    # and 61 MiB more at 192^3 before any volpath render, about 1 GiB at 512^3, where the bound says no warning)
+    bound = per_path_bound(scene)
+    if bound is not None:
+        W, H = (int(v) for v in scene.sensors()[sensor].film().crop_size())
+        bound *= 1.0 + 1e-6  # the estimate's float64 sums
+        if bound <= WARN_PER_PATH or bound * W * H * int(spp) / RATE_FAST <= WARN_SECONDS:
+            return None
     with warnings.catch_warnings():  # the estimate reads the media as raycast does: its warnings are not volpath's
         warnings.simplefilter("ignore")
         est = render_estimate(scene, spp, sensor)
