@@ -11,10 +11,11 @@ import time
 import warnings
 
 import numpy as np
+from common import variant_from_argv
 
 import rcq
 
-rcq.set_variant("llvm_ad_rgb")
+rcq.set_variant(variant_from_argv())
 import mitsuba as mi  # noqa: E402
 
 import rcq.analysis.collisions as col  # noqa: E402
