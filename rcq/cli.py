@@ -202,6 +202,10 @@ def _stuck_renders_stopped():
     grace = STOP_GRACE_S
     with contextlib.suppress(ValueError):
         grace = float(os.environ.get("RCQ_STOP_GRACE_S", grace))
+    if not grace >= 0.0:  # nan or negative: no grace at all (review84); inf waits for the kernel, as before review73
+        _warn(f"RCQ_STOP_GRACE_S={os.environ.get('RCQ_STOP_GRACE_S')!r} is not a number of seconds >= 0 (inf: "
+              f"never stop a render under way); using {STOP_GRACE_S:g}")
+        grace = STOP_GRACE_S
     watcher = threading.Thread(target=_watch_signals, args=(r, grace), name="rcq: signals", daemon=True)
     watcher.start()
     try:

@@ -113,3 +113,28 @@ def test_an_update_that_changes_nothing_keeps_the_options_bits():
     params[key] = mi.Float([0.0, 0.5, 0.7])  # a real change: applied
     params.update()
     np.testing.assert_allclose(np.array(scene.integrator().options.tf.points)[:, 4], [0.0, 0.5, 0.7], rtol=1e-7)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# RCQ_STOP_GRACE_S=nan or a negative value meant no grace at all (review84's note): a Ctrl-C during any render
+# then ended the process at once, without the render unwinding. Now it is refused with a warning naming the
+# variable, and the default grace is used.
+
+@pytest.mark.parametrize("value", ["nan", "-1"])
+def test_a_stop_grace_that_is_no_duration_is_refused_with_a_warning(value, monkeypatch, capsys):
+    import signal
+
+    seen = {}
+
+    def watch(r, grace):  # the watcher thread's target, recorded instead of run
+        seen["grace"] = grace
+        os.close(r)
+
+    monkeypatch.setenv("RCQ_STOP_GRACE_S", value)
+    monkeypatch.setattr(rcq.cli, "_watch_signals", watch)
+    if signal.set_wakeup_fd(-1) != -1:  # (someone holds the wakeup fd: the watcher would not start)
+        pytest.skip("the wakeup fd is in use")
+    with rcq.cli._stuck_renders_stopped():
+        pass
+    assert seen["grace"] == rcq.cli.STOP_GRACE_S
+    assert "RCQ_STOP_GRACE_S" in capsys.readouterr().err
