@@ -368,15 +368,14 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         final = None
         if op is not None:
             seed, spp = op.seed[0], op.spp[0]
-            if kept is not None:
-                self.renderer.grids(scene)
-                key, options, state = kept
-                if options is self.renderer.options and key == self._final_key(scene, sensor, params):
-                    final = state
         with dr.suspend_grad():
             film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
-            if final is not None and dr.width(final["T"]) != dr.width(pos):
-                final = None
+            if kept is not None:  # (the key read with _rays' samples a pixel)
+                self.renderer.grids(scene)
+                key, options, state = kept
+                if (options is self.renderer.options and key == self._final_key(scene, sensor, params, spp)
+                        and dr.width(state["T"]) == dr.width(pos)):
+                    final = state
             # The adjoint radiance of each ray: the splatting and weight division differentiated.
             with dr.resume_grad():
                 L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
@@ -437,14 +436,14 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             return None, None
         return op, kept
 
-    def _final_key(self, scene, sensor, params) -> tuple:
+    def _final_key(self, scene, sensor, params, spp: int) -> tuple:
         """What a kept final state holds for: the scene, the sensor and every traversed value of it (its pose,
-        film size and crop, field of view...), its sampler's sample count, every value of the render's
+        film size and crop, field of view...), its sampler's kind and ``spp``, the samples a pixel the rays were
+        made with (mi.render's ``spp``, else the sampler's count), every value of the render's
         SceneParameters (held, :class:`_Held`) and the volumes as the renderer read them (their data, scale,
         boxes); the renderer's options are compared by identity besides. Read after ``renderer.grids``."""
-        sampler = sensor.sampler()
-        return (id(scene), id(sensor), _held_values(mi.traverse(sensor)), sampler.class_name(),
-                sampler.sample_count(), _held_values(params), self.renderer._grid_key)
+        return (id(scene), id(sensor), _held_values(mi.traverse(sensor)), sensor.sampler().class_name(),
+                int(spp), _held_values(params), self.renderer._grid_key)
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """Mitsuba's render, the rendered sensor noted first (``sample`` sees rays only): order='pre' shades
@@ -475,21 +474,22 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 # a derivative of this image's own rays may follow: sample() counts its calls (several: passes
                 # of samples, other seeds than one wavefront's) and keeps its final state for render_backward
                 replay = bool(inputs) and self._replays_primal(op)
-                key = None
-                if replay and self.renderer.keeps_final(scene, inputs):
-                    key = self._final_key(scene, op.sensor, op.params)
+                keep = replay and self.renderer.keeps_final(scene, inputs)
             except BaseException:  # a Ctrl-C while it reads a large grid too
                 self.renderer.sensor = None
                 raise
             self._rendering.depth = 1
-            self._finals, self._keeping = ([] if replay else None), key is not None
+            self._finals, self._keeping = ([] if replay else None), keep
             _outer_binding_starts()
             try:
                 image = super().render(scene, sensor, seed, spp, develop, evaluate)
                 if replay and len(self._finals) != 1:  # samples_per_pass: Mitsuba's passes, their own seeds
                     op._rcq_passes = len(self._finals)
-                elif key is not None:
-                    op._rcq_final = (key, self.renderer.options, self._finals[0])
+                elif keep:
+                    # the samples a pixel read after the render: Mitsuba's render sets the sampler's count to
+                    # mi.render's spp (where one is given; render_backward's rays take it from a clone: _rays)
+                    op._rcq_final = (self._final_key(scene, op.sensor, op.params, op.sensor.sampler().sample_count()),
+                                     self.renderer.options, self._finals[0])
                 return image
             finally:
                 self._rendering.depth = 0
