@@ -440,10 +440,14 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         """What a kept final state holds for: the scene, the sensor and every traversed value of it (its pose,
         film size and crop, field of view...), its sampler's kind and ``spp``, the samples a pixel the rays were
         made with (mi.render's ``spp``, else the sampler's count), every value of the render's
-        SceneParameters (held, :class:`_Held`) and the volumes as the renderer read them (their data, scale,
-        boxes); the renderer's options are compared by identity besides. Read after ``renderer.grids``."""
+        SceneParameters and of the scene's emitters and shapes (held, :class:`_Held`: the render's may keep the
+        differentiated ones alone, Mitsuba's ``params.keep``, where a light changed through another traversal
+        changes the march's colour; not the integrator, whose traversal republishes its options) and the volumes
+        as the renderer read them (their data, scale, boxes); the renderer's options are compared by identity
+        besides. Read after ``renderer.grids``."""
+        objects = tuple(_held_values(mi.traverse(obj)) for obj in (*scene.emitters(), *scene.shapes()))
         return (id(scene), id(sensor), _held_values(mi.traverse(sensor)), sensor.sampler().class_name(),
-                int(spp), _held_values(params), self.renderer._grid_key)
+                int(spp), _held_values(params), objects, self.renderer._grid_key)
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """Mitsuba's render, the rendered sensor noted first (``sample`` sees rays only): order='pre' shades

@@ -14,7 +14,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from tests.test_review71 import SEED, TF, _counted, _direct, _equal, _grads, _params, _scene, _weights
+from tests.test_review71 import DATA, SEED, TF, _counted, _direct, _equal, _grads, _params, _scene, _weights
 
 
 @pytest.mark.parametrize("spp", [3, 1])
@@ -70,3 +70,59 @@ def test_the_sampler_s_count_changed_after_a_render_without_spp_marches_again(on
     s2 = _scene(TF)
     s2.sensors()[0].sampler().set_sample_count(3)
     assert _equal(got, _direct(s2, ["data"], _weights(), SEED))
+
+
+def _change_sun(scene):
+    p = mi.traverse(scene)  # another SceneParameters than the render's (which keeps the data alone)
+    p["sun.irradiance.value"] = mi.Color3f(0.2, 3.0, 0.5)
+    p.update()
+
+
+@pytest.mark.parametrize("name,integrator,kw", [
+    ("physical, the sun's single scattering", {"jitter": True}, {"light": True, "albedo": 0.6, "env": False}),
+    ("TF, Phong lit by the sun", {**TF, "shading": "phong"}, {"light": True}),
+], ids=["physical sun", "Phong sun"])
+def test_a_light_changed_outside_the_render_s_params_marches_again(one_thread, name, integrator, kw):
+    """Mitsuba's way: ``params = mi.traverse(scene); params.keep([data])``, ``img = mi.render(scene, params,
+    seed=5)``; then the sun's irradiance changed through another ``mi.traverse(scene)`` and ``dr.backward``.
+    The sun lights the march's colour (single scattering; Phong), so the kept final state (of the old sun) is
+    not the primal of the new scene. Before: the key (the render's params, the sensor, the volumes) did not
+    see the light, the kept state was used (2 marches) and the gradient was 0.74 (physical) / 0.61 (Phong) of
+    its largest entry away from render_backward at seed 5 after the same change. Now the key holds every
+    traversed value of the scene: 3 marches, that gradient bit for bit."""
+    grads = []
+    for direct in (False, True):
+        scene = _scene(integrator, **kw)
+        n = _counted(scene)
+        params = mi.traverse(scene)
+        params.keep([DATA])
+        dr.enable_grad(params[DATA])
+        params.update()
+        if direct:
+            _change_sun(scene)
+            scene.integrator().render_backward(scene, params, _weights(), scene.sensors()[0], seed=SEED)
+        else:
+            img = mi.render(scene, params, seed=SEED)
+            _change_sun(scene)
+            dr.backward(dr.sum(img * _weights(), axis=None))
+            assert n[0] == 3
+        grads.append(np.array(dr.grad(params[DATA])))
+    assert np.abs(grads[1]).max() > 1e-3
+    assert np.array_equal(grads[0], grads[1]), float(np.abs(grads[0] - grads[1]).max() / np.abs(grads[1]).max())
+
+
+def test_filtered_params_unchanged_keep_the_state(one_thread):
+    """``params.keep([data])``, ``mi.render``, ``dr.backward`` with nothing changed: the scene's traversal in the
+    key is stable (the same JIT variables each time), so the kept state is used (2 marches), the gradient
+    render_backward's at seed 5 bit for bit."""
+    scene = _scene({**TF, "shading": "phong"}, light=True)
+    n = _counted(scene)
+    params = mi.traverse(scene)
+    params.keep([DATA])
+    dr.enable_grad(params[DATA])
+    params.update()
+    img = mi.render(scene, params, seed=SEED)
+    dr.backward(dr.sum(img * _weights(), axis=None))
+    got = np.array(dr.grad(params[DATA]))
+    assert n[0] == 2
+    assert np.array_equal(got, _direct(_scene({**TF, "shading": "phong"}, light=True), ["data"], _weights(), SEED)[0])
