@@ -126,3 +126,100 @@ def test_filtered_params_unchanged_keep_the_state(one_thread):
     got = np.array(dr.grad(params[DATA]))
     assert n[0] == 2
     assert np.array_equal(got, _direct(_scene({**TF, "shading": "phong"}, light=True), ["data"], _weights(), SEED)[0])
+
+
+def test_the_weight_past_underflow_and_tau_max(rng):
+    """A dense ray (review75's weight T_k - T_{k+1} on every sample: opacities 0.06 to 0.9, 200 samples, the
+    depth passing 87 where float32's e^-tau flushes to 0, one opacity 1: tau_k = inf clamped to TAU_MAX):
+    the colour within 5e-7 absolutely and 1e-6 relatively of float64 compositing of the same float32
+    opacities (measured 7.9e-8, 1.3e-7: the carried T telescopes, so T's roundings move C by their size
+    times the colour's steps), T exactly 0, nothing NaN; held before and after this review."""
+    from tests.test_review75 import _errors, _run
+
+    a = rng.uniform(0.06, 0.9, (64, 200))
+    a[:, 150] = 1.0
+    c = rng.uniform(size=a.shape + (3,))
+    c_abs, c_rel, t_abs = _errors(a, c)
+    assert c_abs < 5e-7 and c_rel < 1e-6, (c_abs, c_rel)
+    acc = _run(a.astype(np.float32), c.astype(np.float32))
+    assert np.all(np.array(acc.T) == 0.0) and np.all(np.isfinite(np.array(acc.C)))
+
+
+@pytest.mark.parametrize("depth", [0.0, 10.0, 40.0, 80.0])
+def test_the_weight_one_ulp_around_the_switch(depth):
+    r"""tau_k = 1/16 and its float32 neighbours after a depth of 0 to 80 (the series below, T_k - T_{k+1} from
+    1/16 on): :math:`w_k` within 4e-6 relatively of float64 :math:`e^{-\tau}(1 - e^{-\tau_k})` on both
+    sides. Bound: T_k and T_{k+1} each within about 1.2e-7 (float32 exp, the depths exact here: 1/16 is a
+    power of two and adds exactly to these depths), their difference's error over :math:`\alpha_k \ge 0.0606`:
+    2 x 1.2e-7 / 0.0606 = 4e-6. Measured at most 7.1e-7 (depth 40), no jump at the switch beyond it."""
+    from rcq.optics.composite.floating import ftb_weight
+
+    tk = np.float32(1 / 16)
+    taus = [np.nextafter(tk, np.float32(0)), tk, np.nextafter(tk, np.float32(1))]
+    S = mi.Float(np.float32(depth))
+    for x in taus:
+        w = float(ftb_weight(dr.exp(-S), dr.exp(-(S + float(x))), mi.Float(float(x)))[0])
+        ref = np.exp(-np.float64(depth)) * -np.expm1(-np.float64(x))
+        assert abs(w - ref) <= 4e-6 * ref, (depth, x, w, ref)
+
+
+def test_two_threads_share_one_integrator(one_thread):
+    """Two threads, each ``mi.render(scene_i, params_i, integrator=shared, seed=5)`` and ``dr.backward`` three
+    times, on two scenes of other data with one raycast integrator (its render and derivatives take one lock:
+    the kept states are each op's own): every gradient equals render_backward at seed 5 on its own scene bit
+    for bit, and the shared integrator keeps nothing afterwards (``_finals`` None)."""
+    import threading
+
+    shared = _scene(TF).integrator()
+    scenes = [_scene(TF), _scene(TF)]
+    p1 = mi.traverse(scenes[1])
+    p1[DATA] = mi.TensorXf(np.asarray(p1[DATA]) * 0.5 + 0.2)
+    p1.update()
+    want = [_direct(s, ["data"], _weights(), SEED)[0] for s in scenes]  # (each scene's own integrator)
+    got, errors = [[], []], []
+
+    def work(i):
+        try:
+            for _ in range(3):
+                params = mi.traverse(scenes[i])
+                params.keep([DATA])
+                dr.enable_grad(params[DATA])
+                params.update()
+                img = mi.render(scenes[i], params, integrator=shared, seed=SEED)
+                dr.backward(dr.sum(img * _weights(), axis=None))
+                got[i].append(np.array(dr.grad(params[DATA])))
+                dr.disable_grad(params[DATA])
+        except Exception as e:  # noqa: BLE001 (reported below)
+            errors.append(e)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert not errors, errors
+    assert not np.array_equal(want[0], want[1])
+    for i in range(2):
+        assert len(got[i]) == 3 and all(np.array_equal(g, want[i]) for g in got[i]), i
+    assert shared._finals is None
+
+
+def test_dr_freeze_around_the_backward_gives_the_image_s_gradient(one_thread):
+    """``@dr.freeze def step(img): dr.backward(dr.sum(img))``, called on three renders (seeds 5, 6, 7): each
+    gradient is render_backward's at its image's seed bit for bit, from its own kept state (2 marches a
+    render): Dr.Jit runs the render op's backward outside a recording here, so no frozen replay reuses a
+    kept state of another image. (mi.render itself inside dr.freeze stays refused: raycast's RcqError.)"""
+    scene = _scene(TF)
+    n = _counted(scene)
+    params = _params(scene, ["data"])
+
+    @dr.freeze
+    def step(img):
+        dr.backward(dr.sum(img, axis=None))
+
+    ones = mi.TensorXf(np.ones((8, 10, 3), np.float32))
+    for k in range(3):
+        step(mi.render(scene, params, seed=SEED + k))
+        got = _grads(params, ["data"])
+        assert n[0] == 2 * (k + 1)
+        assert _equal(got, _direct(_scene(TF), ["data"], ones, SEED + k))
