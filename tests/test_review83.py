@@ -223,3 +223,54 @@ def test_dr_freeze_around_the_backward_gives_the_image_s_gradient(one_thread):
         got = _grads(params, ["data"])
         assert n[0] == 2 * (k + 1)
         assert _equal(got, _direct(_scene(TF), ["data"], ones, SEED + k))
+
+
+def _rgba_scene(integrator):
+    from tests.conftest import grid_scene
+    from tests.test_review71 import ENV, H, W, _data
+
+    d = grid_scene(_data(), integrator={"type": "raycast", **integrator}, res=(W, H), env=ENV)
+    d["sensor"]["film"]["pixel_format"] = "rgba"
+    d["sensor"]["sampler"]["sample_count"] = 2
+    return mi.load_dict(d)
+
+
+def _dense_scene(integrator):
+    scene = _scene(integrator)
+    p = mi.traverse(scene)
+    p["cube.interior_medium.scale"] = 30.0  # depths to ~200 along the rays: T underflows to 0 on many
+    p.update()
+    return scene
+
+
+MODES = [
+    ("rgba film, TF", {**TF}, ["data"], _rgba_scene, 4),
+    ("rgba film, TF, opacity AOV", {**TF, "opacity_aov": True}, ["data"], _rgba_scene, 5),
+    ("rgba film, physical", {}, ["data"], _rgba_scene, 4),
+    ("hide_emitters, TF", {**TF, "hide_emitters": True}, ["data"], _scene, 3),
+    ("TF, opacity AOV, termination 0.3", {**TF, "opacity_aov": True, "termination": 0.3}, ["data"], _scene, 4),
+    ("pre colours+opacities, opacity AOV, jitter", {**TF, "order": "pre", "opacity_aov": True, "jitter": True},
+     ["color", "alpha"], _scene, 4),
+    ("preintegrated, jitter, f=0.7", {**TF, "order": "preintegrated", "jitter": True, "samples_per_voxel": 0.7},
+     ["data"], _scene, 3),
+    ("physical, dense (T underflows), no termination", {"termination": 0.0}, ["data"], _dense_scene, 3),
+]
+
+
+@pytest.mark.parametrize("name,integrator,kinds,make,channels", MODES, ids=[m[0] for m in MODES])
+def test_the_kept_state_in_modes_review71_did_not_test(one_thread, name, integrator, kinds, make, channels):
+    """``img = mi.render(scene, params, seed=5)``, ``dr.backward(sum(w * img))`` in modes review71's list left out
+    (an rgba film, whose alpha the render draws; hide_emitters; the opacity AOV with termination; pre-classified
+    colours and opacities with jitter; pre-integration with partial segments; a dense medium whose T
+    underflows): 2 marches (the kept state used) and the gradient render_backward's at seed 5 bit for bit,
+    non-zero. Held before and after this review (checked, nothing to fix)."""
+    from tests.test_review71 import _through_mi_render
+
+    scene = make(integrator)
+    n = _counted(scene)
+    got = _through_mi_render(scene, kinds, _weights(channels), seed=SEED)
+    assert n[0] == 2
+    want = _direct(make(integrator), kinds, _weights(channels), SEED)
+    assert max(float(np.abs(x).max()) for x in want) > 1e-7
+    assert all(np.isfinite(x).all() for x in got)
+    assert _equal(got, want)
