@@ -274,3 +274,35 @@ def test_the_kept_state_in_modes_review71_did_not_test(one_thread, name, integra
     assert max(float(np.abs(x).max()) for x in want) > 1e-7
     assert all(np.isfinite(x).all() for x in got)
     assert _equal(got, want)
+
+
+def _tf70(**more):
+    from tests.test_review82 import _pts
+
+    return {"tf": "linear", "tf_points": _pts(), **more}
+
+
+TF70_MODES = [
+    ("jitter, opacity AOV, termination 0.3", _tf70(jitter=True, opacity_aov=True, termination=0.3), {}, 4),
+    ("hide_emitters", _tf70(hide_emitters=True), {}, 3),
+    ("Phong, a sun, f=0.7", _tf70(shading="phong", samples_per_voxel=0.7), {"light": True}, 3),
+]
+
+
+@pytest.mark.parametrize("name,integrator,kw,channels", TF70_MODES, ids=[m[0] for m in TF70_MODES])
+def test_review82_s_forward_gradient_plan_in_other_modes(one_thread, name, integrator, kw, channels):
+    """review82's forward render marches the gradient plan where a 70-point TF's opacities are differentiated;
+    its test checked the unshaded image. Here with jitter + the opacity AOV + termination, hide_emitters, and
+    Phong at f=0.7: the image (its AOV too) within 2 ulp of the one with review82's switch off (measured 2
+    ulp, 5.96e-8, in each), so the gradient plan honours these options; and the gradient equals
+    render_backward's at seed 5 bit for bit. Held (nothing to fix)."""
+    from tests.test_review71 import _through_mi_render
+    from tests.test_review82 import _off
+
+    s, before = _scene(integrator, **kw), _off(_scene(integrator, **kw))
+    img = np.array(mi.render(s, _params(s, ["alpha"]), seed=SEED))
+    ib = np.array(mi.render(before, _params(before, ["alpha"]), seed=SEED))
+    assert img.shape == ib.shape == (8, 10, channels)
+    assert (np.abs(img - ib) <= 2 * np.spacing(np.maximum(np.abs(img), np.abs(ib)))).all()
+    got = _through_mi_render(_scene(integrator, **kw), ["alpha"], _weights(channels), seed=SEED)
+    assert _equal(got, _direct(_scene(integrator, **kw), ["alpha"], _weights(channels), SEED))
