@@ -306,3 +306,35 @@ def test_review82_s_forward_gradient_plan_in_other_modes(one_thread, name, integ
     assert (np.abs(img - ib) <= 2 * np.spacing(np.maximum(np.abs(img), np.abs(ib)))).all()
     got = _through_mi_render(_scene(integrator, **kw), ["alpha"], _weights(channels), seed=SEED)
     assert _equal(got, _direct(_scene(integrator, **kw), ["alpha"], _weights(channels), SEED))
+
+
+def test_an_external_sensor_and_another_integrator_keep_their_own_state(one_thread):
+    """``mi.render(scene, params, sensor=cam, seed=5)`` with a perspective camera not in the scene (3 spp), and
+    ``mi.render(scene, params, integrator=other, seed=5)`` with another raycast instance (f = 1.5, jitter):
+    each backward replays its own op's kept state (2 marches, counted on the integrator that renders), its
+    gradient render_backward's at seed 5 with that sensor / integrator bit for bit. Held."""
+    def cam():
+        return mi.load_dict({"type": "perspective", "fov": 45, "to_world": mi.ScalarTransform4f().look_at(
+            origin=[0.5, 1, 4], target=[0, 0, 0], up=[0, 1, 0]), "film": {"type": "hdrfilm", "width": 10, "height": 8},
+            "sampler": {"type": "independent", "sample_count": 3}})
+
+    def other():
+        return mi.load_dict({"type": "raycast", **TF, "samples_per_voxel": 1.5, "jitter": True})
+
+    for how in ("sensor", "integrator"):
+        scene = _scene(TF)
+        kw = {"sensor": cam()} if how == "sensor" else {"integrator": other()}
+        counted = scene if how == "sensor" else type("S", (), {"integrator": lambda self, i=kw["integrator"]: i})()
+        n = _counted(counted)
+        params = _params(scene, ["data"])
+        img = mi.render(scene, params, seed=SEED, **kw)
+        dr.backward(dr.sum(img * _weights(), axis=None))
+        got = _grads(params, ["data"])
+        assert n[0] == 2, how
+        s2 = _scene(TF)
+        p2 = _params(s2, ["data"])
+        integrator = s2.integrator() if how == "sensor" else other()
+        integrator.render_backward(s2, p2, _weights(), cam() if how == "sensor" else s2.sensors()[0], seed=SEED)
+        want = _grads(p2, ["data"])
+        assert max(float(np.abs(x).max()) for x in want) > 1e-3
+        assert _equal(got, want), how
