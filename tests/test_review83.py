@@ -338,3 +338,22 @@ def test_an_external_sensor_and_another_integrator_keep_their_own_state(one_thre
         want = _grads(p2, ["data"])
         assert max(float(np.abs(x).max()) for x in want) > 1e-3
         assert _equal(got, want), how
+
+
+def test_the_variant_switched_before_the_backward_is_refused():
+    """``img = mi.render(scene, params, seed=5)`` in llvm_ad_rgb, then ``mi.set_variant('llvm_ad_mono')``, then
+    ``dr.backward``: raycast's RcqError naming the variant the integrator was loaded in and the one now (no
+    replay of the kept state in another variant's types). Held."""
+    from rcq.errors import RcqError
+
+    variant = mi.variant()
+    scene = _scene(TF)
+    params = _params(scene, ["data"])
+    img = mi.render(scene, params, seed=SEED)
+    other = "llvm_ad_mono" if variant != "llvm_ad_mono" else "llvm_ad_rgb"
+    try:
+        mi.set_variant(other)
+        with pytest.raises(RcqError, match=f"loaded in Mitsuba variant '{variant}', and the variant is now '{other}'"):
+            dr.backward(dr.sum(img, axis=None))
+    finally:
+        mi.set_variant(variant)
