@@ -138,3 +138,65 @@ def test_a_stop_grace_that_is_no_duration_is_refused_with_a_warning(value, monke
         pass
     assert seen["grace"] == rcq.cli.STOP_GRACE_S
     assert "RCQ_STOP_GRACE_S" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------------------------
+# compare's null-collision total leaves out the camera rays an opaque shape stops (review84's note)
+#
+# review84 made rcq render's dense-medium warning drop the camera rays volpath ends before any medium (an
+# opaque shape first); compare's estimate (dense_medium_check) still counted them in its total, and an error in
+# the estimate would have stopped the comparison. A diffuse wall over the left half of the view: the total is
+# now half of the unblocked scene's (every pixel's ray crosses the same values, which vary along the rays only).
+
+def test_compares_null_collision_total_leaves_out_rays_a_wall_stops():
+    import mitsuba as mi
+
+    from rcq.analysis.compare import dense_medium_check
+    from tests.conftest import grid_scene
+
+    def scene(wall):
+        # values varying along z alone (a uniform grid makes no null collisions: sigma_t is the majorant): every
+        # pixel's ray (along -z) crosses the same values
+        data = np.broadcast_to(np.linspace(0.1, 1.0, 8, dtype=np.float32)[:, None, None], (8, 8, 8)).copy()
+        d = grid_scene(data, res=(8, 8))
+        if wall:  # x in [-1, 0], in front of the cube (z = 3; the camera at z = 5 looks down -z)
+            d["wall"] = {"type": "rectangle", "bsdf": {"type": "diffuse"},
+                         "to_world": mi.ScalarTransform4f().translate([-0.5, 0.0, 3.0]).scale([0.5, 1.0, 1.0])}
+        sc = mi.load_dict(d)
+        return sc, sc.integrator().renderer.grids(sc)
+
+    (open_sc, g1), (walled, g2) = scene(False), scene(True)
+    mask = np.ones((8, 8), bool)
+    t_open = dense_medium_check(open_sc, g1, mask, True, None)["total"]
+    t_wall = dense_medium_check(walled, g2, mask, True, None)["total"]
+    assert t_open > 0.0
+    assert t_wall == pytest.approx(0.5 * t_open, rel=1e-6)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Every test's `python -c` / `python -m` child starts outside the checkout
+#
+# `run.sh test` tests an installed wheel; a child interpreter started with -c or -m puts its working folder
+# first on sys.path, and the suite runs from the checkout, whose rcq/ (without plugins/ and scenes/ installed
+# into it) then hides the wheel: three reviews of this session wrote such children (review74, review80,
+# review84), which passed in an editable checkout and failed in the fresh clone (seven failures; this check
+# finds review74's and review84's, not review80's cwd=None default). A child run as `python script.py` has the
+# script's folder first instead, and is not concerned.
+
+def test_test_children_started_with_c_or_m_name_a_working_folder():
+    import ast
+    import pathlib
+
+    tests = pathlib.Path(__file__).resolve().parent
+    missing = []
+    for path in sorted(tests.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                    and isinstance(node.func.value, ast.Name) and node.func.value.id == "subprocess"
+                    and node.func.attr in ("run", "Popen", "check_output", "check_call", "call") and node.args):
+                continue
+            argv = ast.unparse(node.args[0])
+            if "sys.executable" in argv and ("'-c'" in argv or "'-m'" in argv) \
+                    and not any(k.arg == "cwd" for k in node.keywords):
+                missing.append(f"{path.relative_to(tests)}:{node.lineno}")
+    assert missing == [], f"subprocess children without cwd= (they would import the checkout's rcq): {missing}"
