@@ -430,8 +430,9 @@ def test_grey_grids_of_every_magnitude_decode_in_a_spectral_variant(tmp_path):
     if "llvm_ad_spectral" not in mi.variants():
         pytest.skip("this Mitsuba build has no llvm_ad_spectral")
     run = subprocess.run([sys.executable, "-c", _SPECTRAL_GREY_CHILD, str(tmp_path)], capture_output=True,
-                         text=True, timeout=300, env={**os.environ, "PYTHONPATH": os.path.dirname(
-                             os.path.dirname(os.path.abspath(cli.__file__)))})
+                         text=True, timeout=300, cwd=str(tmp_path),  # not the checkout: it hides the installed rcq
+                         env={**os.environ,
+                              "PYTHONPATH": os.path.dirname(os.path.dirname(os.path.abspath(cli.__file__)))})
     assert run.returncode == 0, run.stderr[-3000:]
     out = json.loads(run.stdout.strip().splitlines()[-1])
     assert out["c01"] == 0 and out["c2"] <= 1e-6 and out["rel"] < 2.5e-7, out

@@ -58,15 +58,12 @@ def test_step_sequence_matches_the_float64_twin(rng, mode):
     # The twin walks the blocks in float64 on its own and solves for the step;
     # the kernel's step shows in its sample count n = ceil((t1 - t0) / dt).
     grid = _grid(rng)
-    eps = float(rng.choice([0.25, 1.0, 4.0])) * LSB
+    targets = [0.25 * LSB, 1.0 * LSB, 4.0 * LSB, 16.0 * LSB]
     if mode == "window":
         # its jumps make a first-order bound (J l / 2 per crossing, ~3 crossings per cell): a step
         # above the h/64 clamp needs a target of about 0.3 here, so that the steps differ
-        eps = float(rng.choice([0.4, 0.7, 1.0]))
-    opts = RaycastOptions(tf=TFS[mode], termination=0.0, error_target=eps, samples_per_voxel=0.5,
-                          empty_space_skipping=False)
+        targets = [0.4, 0.7, 1.0, 2.0]
     o, d = _rays(rng, 1500, grid)
-    C, T, steps = _march(grid, opts, o, d)
     # The twin's walk on the kernel's own float32 ray (its transform is checked elsewhere), so
     # that what differs is the walk and the solve: float32 against float64.
     ak, bk, hit, tn, tf = local_ray(grid.to_local, mi.Point3f(*o.T.astype(np.float32)),
@@ -74,7 +71,17 @@ def test_step_sequence_matches_the_float64_twin(rng, mode):
     a, b = (np.array(v, np.float64).T for v in (ak, bk))
     t0, t1 = np.maximum(np.array(tn, np.float64), 0.0), np.array(tf, np.float64)
     active = np.array(hit) & (t1 > t0)
-    dt = adaptive_step_ref(grid, opts, a, b, np.where(active, t0, 0), np.where(active, t1, 0), active)
+    # a random target of the first three; where every ray of this grid sits at the h/64 clamp there (the steps
+    # all equal: nothing of the walk and the solve would be tested; 2 of 31 seeds at 1/4 and 1 LSB), the next
+    # larger one
+    first = int(rng.integers(0, 3))
+    for eps in targets[first:]:
+        opts = RaycastOptions(tf=TFS[mode], termination=0.0, error_target=eps, samples_per_voxel=0.5,
+                              empty_space_skipping=False)
+        dt = adaptive_step_ref(grid, opts, a, b, np.where(active, t0, 0), np.where(active, t1, 0), active)
+        if dt[active].min() < 0.9 * dt[active].max():
+            break
+    C, T, steps = _march(grid, opts, o, d)
     h = grid.voxel_length
     assert dt[active].min() < 0.9 * dt[active].max()  # the steps differ between rays
     assert h / 64 <= dt[active].min() and dt[active].max() <= 2 * h
