@@ -14,6 +14,7 @@ import dataclasses
 import functools
 import sys
 import threading
+import weakref
 
 import drjit as dr
 import mitsuba as mi
@@ -449,6 +450,12 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         return (id(scene), id(sensor), _held_values(mi.traverse(sensor)), sensor.sampler().class_name(),
                 int(spp), _held_values(params), objects, self.renderer._grid_key)
 
+    #: the most bytes of final states (28 a ray: review71) that the images awaiting their backward pass keep
+    #: together; an image rendered beyond it keeps none, and its backward pass marches its rays again (the same
+    #: gradient, one forward render more): a loss over many large views rendered before one backward held them
+    #: all (review83: 5.8 MiB a 128^2 x 16 spp image; 117 MB at 512^2 x 16 spp)
+    keep_final_bytes = 1 << 30
+
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """Mitsuba's render, the rendered sensor noted first (``sample`` sees rays only): order='pre' shades
         for its direction and an ``rgba`` film's alpha is drawn for its film, also for a camera given to
@@ -489,7 +496,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 image = super().render(scene, sensor, seed, spp, develop, evaluate)
                 if replay and len(self._finals) != 1:  # samples_per_pass: Mitsuba's passes, their own seeds
                     op._rcq_passes = len(self._finals)
-                elif keep:
+                elif keep and _room_to_keep(op, self._finals[0], self.keep_final_bytes):
                     # the samples a pixel read after the render: Mitsuba's render sets the sampler's count to
                     # mi.render's spp (where one is given; render_backward's rays take it from a clone: _rays)
                     op._rcq_final = (self._final_key(scene, op.sensor, op.params, op.sensor.sampler().sample_count()),
@@ -522,6 +529,22 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         opts = self.renderer.options
         lines = [f"  {k} = {_shown(opts.values[k])}" for k in sorted(opts._given)]
         return "RaycastIntegrator[\n" + ",\n".join(lines) + "\n]" if lines else "RaycastIntegrator[]"
+
+
+#: the render ops whose image keeps a final state (review71), with its bytes: their sum is held under
+#: RaycastIntegrator.keep_final_bytes (an op's entry goes with it; one whose state a backward pass took counts 0)
+_KEPT = weakref.WeakKeyDictionary()
+
+
+def _room_to_keep(op, final: dict, limit: int) -> bool:
+    """Whether ``op``'s image may keep ``final`` (noted in :data:`_KEPT` where it may)."""
+    size = sum(dr.width(v) * 4 * (len(v) if isinstance(v, mi.Color3f) else 1)
+               for v in final.values() if v is not None and not isinstance(v, (bool, int, float, str)))
+    held = sum(b for o, b in list(_KEPT.items()) if getattr(o, "_rcq_final", None) is not None)
+    if held + size > limit:
+        return False
+    _KEPT[op] = size
+    return True
 
 
 # Mitsuba's binding of render() keeps the SIGINT handler it replaces in one static variable and puts it back on

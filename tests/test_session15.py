@@ -200,3 +200,38 @@ def test_test_children_started_with_c_or_m_name_a_working_folder():
                     and not any(k.arg == "cwd" for k in node.keywords):
                 missing.append(f"{path.relative_to(tests)}:{node.lineno}")
     assert missing == [], f"subprocess children without cwd= (they would import the checkout's rcq): {missing}"
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The final states kept for mi.render's gradient have a cap (review83's note)
+#
+# review71 keeps each image's final state (28 bytes a ray) until its backward pass; a loss over many large views
+# rendered before one backward held them all (117 MB a 512^2 x 16 spp view, none freed before the backward).
+# RaycastIntegrator.keep_final_bytes caps their sum: an image rendered past it keeps none, and its backward
+# pass marches its rays again (3 marches instead of 2), with the same gradient.
+
+def test_kept_final_states_stay_under_their_cap():
+    import drjit as dr
+    import mitsuba as mi
+
+    from tests.test_review71 import TF, _counted, _params, _scene, _weights
+
+    def two_views(cap):
+        scene = _scene(TF, two_sensors=True)
+        integrator = scene.integrator()
+        integrator.keep_final_bytes = cap
+        n = _counted(scene)
+        params = _params(scene, ["data"])
+        a = mi.render(scene, params, seed=5)
+        b = mi.render(scene, params, sensor=1, seed=6)
+        dr.backward(dr.sum(a * _weights(seed=1), axis=None) + dr.sum(b * _weights(seed=2), axis=None))
+        grad = np.array(dr.grad(params["cube.interior_medium.sigma_t.data"]), dtype=np.float64)
+        return n[0], grad
+
+    # 10 x 8 pixels: 2 spp on sensor 0, 3 on sensor 1: 160 and 240 rays, 28 bytes each (4480 and 6720 bytes)
+    marches_all, grad_all = two_views(1 << 30)
+    marches_one, grad_one = two_views(5000)  # room for the first image's state alone
+    marches_none, grad_none = two_views(0)
+    assert (marches_all, marches_one, marches_none) == (4, 5, 6)
+    np.testing.assert_allclose(grad_one, grad_all, rtol=0, atol=1e-6 * np.abs(grad_all).max())
+    np.testing.assert_allclose(grad_none, grad_all, rtol=0, atol=1e-6 * np.abs(grad_all).max())
