@@ -769,12 +769,6 @@ def _albedo(params, default):
         grey = _spectral_grey(values, "albedo")  # a spectral variant's upsampled grey: its field
         values = values if grey is None else grey
         flat = values.reshape(-1, values.shape[-1]) if values.ndim == 4 else values.reshape(-1, 1)
-        if mi.is_spectral and flat.shape[1] == 4:
-            # an RGB grid in a spectral variant: Mitsuba stores each voxel's spectrum as three sigmoid
-            # coefficients and a scale, twice its largest channel (src/volumes/grid.cpp), not its values (the
-            # coefficients of black read as an albedo from -8192 to 0): the largest channel stands for it
-            # (single scattering, which needs more, is refused in spectral variants)
-            flat = np.ascontiguousarray(flat[:, 3:]) / 2.0
         if flat.size == 0:
             return None, None, None
         lo, hi = flat.min(0), flat.max(0)
@@ -888,16 +882,6 @@ def _grid_of(shape, data_format: str) -> Grid:
     if data.ndim != 4:  # a (Z, Y, X) tensor left by params.update() after Mitsuba's own refusal of it
         raise SceneError(f"the 'sigma_t' grid has shape {tuple(data.shape)}: give mi.traverse's {key} a "
                          "(Z, Y, X, 1) tensor (one channel)")
-    if mi.is_spectral and not homogeneous and data.shape[3] == 4:
-        # a 3-channel (RGB) .vol in a spectral variant, which Mitsuba stores as each voxel's spectrum: three
-        # sigmoid coefficients and a scale, twice its largest channel (src/volumes/grid.cpp); before, "has 4
-        # channels ... these differ" of a file of 3 equal ones
-        grey = " (its channels are equal: a grey field)" if not np.any(data[..., :3]) else ""
-        raise SceneError(
-            f"the 'sigma_t' grid is an RGB grid{grey}, which in the spectral variant {mi.variant()!r} Mitsuba holds "
-            "as each voxel's spectrum (sigmoid coefficients and a scale: shape "
-            f"{tuple(data.shape)}); rcq reads one-channel grids there: write the field as one channel into the "
-            ".vol file (e.g. mi.VolumeGrid(data[..., :1]).write(...)), or render it in an RGB variant")
     if data.shape[3] != 1 and not channels_equal(data):
         raise SceneError(
             f"the 'sigma_t' grid has {data.shape[3]} channels; the ray caster needs one (a scalar field; "
