@@ -84,13 +84,16 @@ def null_collisions_along(grid, o: np.ndarray, d: np.ndarray, steps: int | None 
 
 
 def expected_null_collisions(scene, grids) -> np.ndarray:
-    """:math:`N_{null}` per pixel (H, W), summed over the volumes, along each pixel centre's camera ray."""
+    """:math:`N_{null}` per pixel (H, W), summed over the volumes, along each pixel centre's camera ray (0 where
+    :func:`_camera_ray_stopped`)."""
     o, d, (H, W) = pixel_rays(scene)
     o, d = (np.array(a) for a in np.broadcast_arrays(o, d))  # one origin (perspective) or one d (ortho)
     d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
     total = np.zeros(o.shape[0])
     for g in grids:
         total += null_collisions_along(g, o, d)
+    # the camera rays volpath ends before any medium (an opaque shape first, nothing within far_clip) make none
+    total[_camera_ray_stopped(scene, 0, np.arange(H * W), W, H)] = 0.0
     return total.reshape(H, W)
 
 

@@ -1054,17 +1054,12 @@ def dense_medium_check(scene, grids, mask, quick: bool, progress, volpath_spp: i
     --quick, and would take hours at compare's 48x48 (review73). ``allow`` (``--allow-slow-volpath``): said, not
     refused; ``volpath_spp`` (``--volpath-spp``) lowers the paths a pixel (review78: the refusal had no way
     past it, nor a way to make volpath's part cheaper)."""
-    from rcq.analysis.collisions import _camera_ray_stopped, expected_null_collisions, majorant
+    from rcq.analysis.collisions import expected_null_collisions, majorant
 
     try:  # an estimate to refuse or warn by: one that fails says nothing (the comparison goes on)
         n = expected_null_collisions(scene, grids)
     except Exception:  # noqa: BLE001
         return {}
-    # the camera rays volpath ends before any medium (an opaque shape first, nothing within far_clip) make none
-    # (as rcq render's warning has it since review84; the total counted them)
-    H, W = n.shape
-    stopped = _camera_ray_stopped(scene, 0, np.arange(H * W), W, H).reshape(H, W)
-    n = np.where(stopped, 0.0, n)
     seen = n[mask] if mask.shape == n.shape else n.ravel()
     mean = float(seen.mean()) if seen.size else 0.0
     peak = float(n.max(initial=0.0))
