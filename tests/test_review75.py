@@ -63,7 +63,13 @@ def _errors(alphas, colors):
     C_ref, T_ref = _f64(a32, c32)
     with np.errstate(divide="ignore", invalid="ignore"):
         rel = np.where(C_ref > 1e-30, np.abs(C - C_ref) / C_ref, 0.0)
-    return np.abs(C - C_ref).max(), rel.max(), np.abs(T - T_ref).max()
+    # T's float32 error: the compensated sum tau holds about one rounding of itself (2^-24 tau relatively),
+    # which e^-tau turns into T * 2^-24 tau; the exponential and the conversion add about one ulp of T
+    # (2^-24 T). The measured largest ratio to T_ref (1 + tau_ref) 2^-24, over 160 seeds of these cases, is
+    # 1.67 (an absolute bound of 1e-8 failed at T ~ 0.1, 2.6 ulp, in 3 of 40 seeds: CI's stop 33)
+    tau_ref = -np.log(np.maximum(T_ref, 1e-300))
+    t_ratio = np.abs(T - T_ref) / (T_ref * (1.0 + tau_ref) * 2.0**-24 + 1e-37)
+    return np.abs(C - C_ref).max(), rel.max(), t_ratio.max()
 
 
 def test_one_exponential_per_sample():
@@ -91,7 +97,8 @@ def test_error_against_float64_on_hard_sequences(rng):
     moderate (0.06 to 0.3), near-opaque (1 - 1e-7 to 0.9, one opacity 1), mixed fog and moderate, and the
     test suite's random ones (1e-12 to 1, a tenth 0). Largest colour error, measured: before 1.1e-7
     absolute, 2.1e-7 relative; now 1.8e-7 and 3.3e-7 (the switch case), float32 rounding either way; the
-    bounds below leave a factor 2 to 3."""
+    bounds below leave a factor 2 to 3; the transmittance is bounded in its own float32 rounding, 4 (1 + tau) 2^-24
+    T relatively (derivation in _errors; measured up to 1.67 of it)."""
     rays = 64
     cases = {
         "switch": (1 - np.exp(-1 / 16)) * (1 + rng.uniform(-0.05, 0.05, (rays, 300))),
@@ -103,9 +110,9 @@ def test_error_against_float64_on_hard_sequences(rng):
     }
     cases["near-opaque"][0, 3] = 1.0
     for name, a in cases.items():
-        c_abs, c_rel, t_abs = _errors(a, rng.uniform(size=a.shape + (3,)))
+        c_abs, c_rel, t_ulps = _errors(a, rng.uniform(size=a.shape + (3,)))
         assert c_abs < 5e-7 and c_rel < 1e-6, (name, c_abs, c_rel)
-        assert t_abs < 1e-8, (name, t_abs)
+        assert t_ulps < 4.0, (name, t_ulps)
 
 
 def test_fog_keeps_its_precision():
