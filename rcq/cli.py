@@ -734,7 +734,11 @@ def cmd_sweep(args) -> int:
                        reference=_defines(args.reference, "--reference") or None, progress=_say(args),
                        fresh=args.fresh, workers=args.workers, scheduler=args.scheduler,
                        integrator=args.integrator)
-    print(f"{len(result.records)} renders -> {args.output}/results.json, results.csv, contact_sheet.png")
+    rendered = sum("skipped" not in r for r in result.records)
+    skipped = f" ({len(result.skipped)} combination{'s' if len(result.skipped) > 1 else ''} skipped: " \
+        f"{', '.join(list(result.skipped)[:3])}{', ...' if len(result.skipped) > 3 else ''}; why in results.json)" \
+        if result.skipped else ""
+    print(f"{rendered} renders{skipped} -> {args.output}/results.json, results.csv, contact_sheet.png")
     return 0
 
 

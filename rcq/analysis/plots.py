@@ -160,6 +160,13 @@ def _magma8(d) -> np.ndarray:
     return _plt().get_cmap("magma")(np.clip(d / 8.0, 0.0, 1.0), bytes=True)[..., :3]
 
 
+def _reason(why: str, most: int = 60) -> str:
+    """A skipped combination's reason as a cell's title shows it: its first clause, at most ``most`` characters
+    (the whole in results.json)."""
+    short = why.split(" (")[0].split("; ")[0]
+    return short if len(short) <= most else short[:most - 3].rstrip() + "..."
+
+
 def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) -> None:
     """All images of a sweep: columns = first parameter, rows = the others.
 
@@ -186,7 +193,9 @@ def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) ->
         for rest in rows:
             for fv in first_vals[1:]:
                 prev = all_first[list(all_first).index(fv) - 1]
-                a, b = images[(fv,) + tuple(rest)], images[(prev,) + tuple(rest)]
+                a, b = images.get((fv,) + tuple(rest)), images.get((prev,) + tuple(rest))
+                if a is None or b is None:  # a skipped combination's (no image)
+                    continue
                 diffs[(fv,) + tuple(rest)] = None if a.shape != b.shape else \
                     diff_thumbnail(np.abs(io.colour(a).astype(np.float64) - io.colour(b)))
         images = {k: thumbnail(v) for k, v in images.items()}
@@ -197,19 +206,25 @@ def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) ->
         for fv in first_vals:
             values = (fv,) + tuple(rest)
             rec = by_values[values]
-            pic = images[values]
             label = f"{first_name}={fv}"
             if rest:
                 label += "\n" + ", ".join(f"{n}={v}" for (n, _), v in zip(others, rest, strict=True))
+            before = all_first[list(all_first).index(fv) - 1] if fv != all_first[0] else None  # the previous value
+            if "skipped" in rec:  # its options cannot be combined: no image (review90)
+                top.append((_wrap(f"{label}\nskipped: {_reason(rec['skipped'])}", 26), None))
+                below.append(("", None))
+                continue
+            pic = images[values]
             when = " (earlier run)" if rec.get("kept") else ""  # a resumed sweep's kept image: its time then
             top.append((_wrap(f"{label}\n{rec['seconds']:.3f} s{when}", 26),
                         _fit_cell(pic if pic.dtype == np.uint8 else thumbnail(pic), SHEET_CELL)))
             if fv == all_first[0]:
                 below.append(("", None))
                 continue
-            before = all_first[list(all_first).index(fv) - 1]  # the previous value swept
             d = diffs.get(values)
-            if d is None:  # a swept film size
+            if "skipped" in by_values[(before,) + tuple(rest)]:
+                below.append((f"vs {before}: skipped", None))
+            elif d is None:  # a swept film size
                 below.append((f"vs {before}: other size", None))
             else:
                 peak = rec["max_abs_diff"] * 255 if "max_abs_diff" in rec else float(np.max(d))  # the full image's

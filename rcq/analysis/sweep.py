@@ -39,6 +39,19 @@ the parameters is renamed and kept by the same rule; an earlier sweep's
 images of other combinations, and its tables, are moved into ``earlier/``
 (:func:`_tidy`). Every combination is loaded and checked (names, values,
 sample count, film size) before the folder is touched.
+
+A combination whose raycast options cannot be combined (``interpolation=goss``
+with ``order=post``) is skipped, where each of its values renders in another
+combination: said in a progress line, its record in ``results.json`` and
+``results.csv`` holds ``skipped`` (the reason) and no image, times or
+differences, ``results.json``'s ``skipped`` names each, and its cell on the
+contact sheet says it. Its neighbour along the first parameter has no
+difference (its ``diff`` says the previous value was skipped); a resumed sweep
+skips it again (nothing stored of it is kept: an image under its name is moved
+into ``earlier/``). A bad value (``samples_per_voxel=0.1``), a value that no
+combination can use, a sweep of which no combination renders, and a
+``--reference`` whose options cannot be combined refuse the sweep, nothing
+written, as before.
 """
 
 from __future__ import annotations
@@ -97,6 +110,7 @@ class SweepResult:
     integrator_overridden: bool = False
     scene_integrator: str | list | None = None
     no_effect: dict = field(default_factory=dict)  # a swept parameter whose values all gave the same images
+    skipped: dict = field(default_factory=dict)  # a combination's name -> why its options cannot be combined
 
     def to_json(self) -> dict:
         out = {"scene": self.scene, "params": [[n, v] for n, v in self.params], "reference": self.reference,
@@ -108,6 +122,8 @@ class SweepResult:
                 out["scene_integrator"] = self.scene_integrator
         if self.no_effect:
             out["no_effect"] = self.no_effect
+        if self.skipped:
+            out["skipped"] = self.skipped
         return out
 
 
@@ -295,6 +311,41 @@ _RANGE = re.compile(r"^\s*[+-]?\d*\.?\d+(e[+-]?\d+)?\s*(:|\.\.)\s*[+-]?\d*\.?\d+
                     r"(\s*(:|\.\.)\s*[+-]?\d*\.?\d+)?\s*$", re.IGNORECASE)
 
 
+def _refuse_failures(params, combos: list[dict], failed: dict) -> None:
+    """Refuse a sweep whose combinations' option errors (``failed``: index -> (why, error)) are not those of values
+    that cannot be combined: where no combination renders, or where a value renders in none (a bad value,
+    ``samples_per_voxel=0.1``; ``interpolation=goss`` with ``order=post`` alone): the first such combination's
+    error, as before (review90). The others are skipped by the caller."""
+    if not failed:
+        return
+    if len(failed) == len(combos):
+        raise failed[min(failed)][1] from None
+    for name, values in params:
+        for v in values:
+            used = [i for i, c in enumerate(combos) if c[name] == v]
+            if all(i in failed for i in used):
+                first = failed[min(used)][1]
+                if len(values) > 1 and _good_alone(name, v):
+                    raise OptionError(f"{first}; no combination of this sweep can use --param {name}={v} (a "
+                                      "combination is skipped only where each of its values renders in another): "
+                                      "sweep what it needs with it") from None
+                raise first from None
+
+
+def _good_alone(name: str, value) -> bool:
+    """Whether ``value`` is a valid value of the raycast option ``name`` on its own (its type, choices, range);
+    True for a scene default (its values are the scene's to judge)."""
+    from rcq.options import coerce
+
+    if name not in OPTION_NAMES:
+        return True
+    try:
+        coerce(BY_NAME[name], _convert(value))
+    except OptionError:
+        return False
+    return True
+
+
 def _check_names(scene_path: str, names) -> None:
     # the scene's defaults, its included files' and its $names, as a -D fills them (review76: a <default> of
     # an included part.xml was refused, which `rcq render -D` fills)
@@ -372,6 +423,7 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
     rendered_with = info.setdefault("rendered_with", set())
     info.setdefault("overridden", False)
     sizes = []  # the film size of each config (the reference's last)
+    failed = {}  # a combination's index -> (why its options cannot be combined, the error saying it with its flags)
     loads = len({tuple(sorted(_split(c, defines)[0].items())) for c in configs})
     t0, said = time.perf_counter(), progress is None
     for config in configs:
@@ -408,19 +460,33 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
                 distribute.cached(_cache_key(scene_path, scene_defs, integrator), lambda loaded=loaded: loaded)
             del scene, integ
         sizes.append(size)
+        is_reference = bool(reference) and config is configs[-1]
         if opts:
             if renderer is None:
                 raise OptionError(f"sweep: {sorted(opts)} are raycast options but the scene's integrator "
                                   "is not raycast")
-            flag = "--reference" if reference and config is configs[-1] else "--param"
+            flag = "--reference" if is_reference else "--param"
             try:  # the values named as given (review74: "raycast: 'samples_per_voxel' must lie in [0.5, 64] (got
                 combined = renderer.options.with_(**opts)  # 0.1)", which flag gave it left to guess)
             except OptionError as exc:
                 given = " ".join(f"{flag} {k}={v}" for k, v in config.items() if k in opts)
-                raise OptionError(f"sweep: {given}: {str(exc).removeprefix('raycast: ')}") from None
-            if config is not configs[-1] or not reference:  # the sweep's combinations (not the reference)
+                error = OptionError(f"sweep: {given}: {str(exc).removeprefix('raycast: ')}")
+                if is_reference:
+                    _refuse_failures(params, configs[:len(configs) - 1], failed)
+                    raise OptionError(f"{error} (the reference must be a combination of options that renders; "
+                                      "its errors are against it)") from None
+                failed[len(sizes) - 1] = (str(exc).removeprefix("raycast: "), error)
+                continue
+            if not is_reference:  # the sweep's combinations (not the reference)
                 for n in swept_options:
                     unused.setdefault(n, []).append(combined.unused(n))
+    combos = configs[:len(configs) - 1] if reference else configs
+    _refuse_failures(params, combos, failed)
+    # a combination whose options cannot be combined (interpolation='goss' with order='post'): skipped, its
+    # reason said (review90: one such combination refused the whole sweep, 3 valid ones of 4 unrendered)
+    info["skipped"] = {tuple(combos[i].values()): why for i, (why, _) in failed.items()}
+    if failed:
+        sizes = [z for i, z in enumerate(sizes) if i not in failed]
     idle = {n: whys[0] for n, whys in unused.items() if all(whys)}
     if idle:  # every combination leaves it unused: its values would be one image
         n, why = next(iter(idle.items()))
@@ -800,6 +866,15 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         info = {}
         masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial,
                          integrator=integrator, info=info)
+        skipped = info.get("skipped", {})
+        total = len(list(itertools.product(*(v for _, v in params))))
+        for values, why in skipped.items():
+            config = dict(zip([n for n, _ in params], values, strict=True))
+            progress(f"skipped {config_name(config)} ({', '.join(f'{k}={v}' for k, v in config.items())}): {why}"
+                     + (f"; the other {total - 1} combinations are rendered" if len(skipped) == 1 else ""))
+        if len(skipped) > 1:
+            progress(f"{len(skipped)} of the {total} combinations skipped (their options cannot be combined); the "
+                     f"other {total - len(skipped)} are rendered")
         data = _data_digests(scene_path, params, defines, reference, progress)  # checked later (review31)
         stems = {config_name(dict(zip([n for n, _ in params], v, strict=True)))
                  for v in itertools.product(*(v for _, v in params))} | {"reference"}
@@ -814,7 +889,9 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         _claim_folder(out_dir, scene_path, fresh, _lock, progress, stems)
         configs = [dict(zip([n for n, _ in params], values, strict=True))
                    for values in itertools.product(*(v for _, v in params))]
-        _tidy(out_dir, configs, params, reference, progress, scene_parameters(scene_path))
+        # a skipped combination's stored image (of an earlier sweep whose -D made it valid) is not this sweep's
+        _tidy(out_dir, [c for c in configs if tuple(c.values()) not in skipped], params, reference, progress,
+              scene_parameters(scene_path))
     except BaseException as exc:
         if started is not None:
             started.close(exc)
@@ -830,6 +907,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     result.integrator = one(sorted(info["rendered_with"]))
     result.integrator_overridden = info["overridden"]
     result.scene_integrator = one(sorted(info.get("scene_integrator", ())))
+    result.skipped = {config_name(dict(zip(names, v, strict=True))): why for v, why in skipped.items()}
 
     def spec(config: dict, old_key=None) -> dict:
         scene_defs, opts = _split(config, defines)
@@ -841,8 +919,11 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
     paths = [(os.path.join(out_dir, config_name(c) + ".exr"), os.path.join(out_dir, config_name(c) + ".json"))
              for c in configs]
     olds = [_stored(exr, rec) for exr, rec in paths]
-    specs = [spec(c, (old or {}).get("key")) for c, old in zip(configs, olds, strict=True)]
-    records = [None] * len(combos)
+    todo = [i for i, v in enumerate(combos) if v not in skipped]  # the combinations rendered (or kept)
+    specs = [spec(configs[i], (olds[i] or {}).get("key")) for i in todo]
+    # a skipped combination's record: its config and why, no image, times or differences
+    records = [{"config": c, "name": config_name(c), "skipped": skipped[v]} if v in skipped else None
+               for c, v in zip(configs, combos, strict=True)]
     ref_img = None
     cleared = []  # the earlier run's tables, sheet and differences removed (at the first image rendered)
     try:
@@ -874,16 +955,17 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         "changed)"
                     progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}")
             t_start, rendered = time.perf_counter(), 0  # rendered by this run: the pace of the rest (not the kept)
-            with bars.bar(len(combos), "sweep") as bar:
-                starting = lambda i: bar.set_postfix_str(config_name(configs[i]))  # noqa: E731
-                for n, (i, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
+            with bars.bar(len(todo), "sweep") as bar:
+                starting = lambda j: bar.set_postfix_str(config_name(configs[todo[j]]))  # noqa: E731
+                for n, (j, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
+                    i = todo[j]
                     config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
                     _unchanged(scene_path, data, key)  # before anything of it is written
                     exr, rec_path = paths[i]
                     img = out.pop("img", None)  # held only until written: the tables and sheet re-read each image
                     unreadable = _damaged(exr, os.path.join(out_dir, name + ".png")) if img is None else None
                     if unreadable:  # rendered here again (a worker's task found its record's key)
-                        out = render_combination(dict(specs[i], old_key=None))
+                        out = render_combination(dict(specs[j], old_key=None))
                         img = out.pop("img")
                     if img is None:
                         record = records[i] = dict(old, kept=True)  # its image and times: an earlier run's
@@ -906,7 +988,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                             state = f"stored image re-rendered ({', '.join(differences(old.get('key'), key))} " \
                                     "changed); " + state
                     if ref_img is not None and img is not None:  # a kept image's: with the differences, below
-                        record.update(_vs_reference(img, ref_img, masks.get(_defs_key(specs[i]["scene_defs"]))))
+                        record.update(_vs_reference(img, ref_img, masks.get(_defs_key(specs[j]["scene_defs"]))))
                         state += f", RMSE vs reference {record['rmse_vs_reference']:.3g}"
                         medium = record.get("rmse_vs_reference_medium")
                         if medium is not None:
@@ -916,25 +998,24 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     bar.update(1)
                     # the time left at this run's pace of renders (review26: kept images counted as renders, a
                     # resumed sweep of 100 kept said "about 10 s left" after its first render of 10 s, of 100)
-                    progress(f"[{n}/{len(combos)}] {name}: {state}; {elapsed:.0f} s elapsed"
-                             f"{time_left(elapsed, rendered, rendered + len(combos) - n)}")
+                    progress(f"[{n}/{len(todo)}] {name}: {state}; {elapsed:.0f} s elapsed"
+                             f"{time_left(elapsed, rendered, rendered + len(todo) - n)}")
     except BaseException as exc:  # Ctrl-C, a full disk: say what is stored (a rerun keeps it)
+        done = sum(r is not None and "skipped" not in r for r in records)
         if no_space(exc):
-            done = sum(r is not None for r in records)
-            raise RcqError(f"sweep: no space left on the device of {out_dir!r}: {done} of {len(combos)} renders "
+            raise RcqError(f"sweep: no space left on the device of {out_dir!r}: {done} of {len(todo)} renders "
                            "stored (nothing half written); free some space and run the same command again to "
                            "resume (those stored are kept)") from None
         if interruption(exc) is None:
             raise
-        done = sum(r is not None for r in records)
-        raise Interrupted(f"{done} of {len(combos)} renders stored in {out_dir}; the tables and contact sheet are "
+        raise Interrupted(f"{done} of {len(todo)} renders stored in {out_dir}; the tables and contact sheet are "
                           "written once all are done: run the same command again to resume (those stored are kept, "
                           "the others rendered)") from exc
     result.records = records
     # Each image read back (review20: 12 s without a word after [32/32] at 1024^2, a minute for a few hundred).
-    progress(f"differences, tables and contact sheet: reading the {len(combos)} images back from {out_dir}")
+    progress(f"differences, tables and contact sheet: reading the {len(todo)} images back from {out_dir}")
     try:
-        with bars.bar(len(combos), "differences", unit="image") as bar:
+        with bars.bar(len(todo), "differences", unit="image") as bar:
             combo_masks = {v: masks.get(_defs_key(_split(dict(zip(names, v, strict=True)), defines)[0]))
                            for v in combos}
             digests = {}
@@ -950,12 +1031,12 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         contact_sheet(result, thumbs, os.path.join(out_dir, "contact_sheet.png"), diffs=diffs)
     except BaseException as exc:
         if no_space(exc):
-            raise RcqError(f"sweep: no space left on the device of {out_dir!r}: all {len(combos)} renders are "
+            raise RcqError(f"sweep: no space left on the device of {out_dir!r}: all {len(todo)} renders are "
                            "stored, the differences, tables and contact sheet not all written; free some space and "
                            "run the same command again to write them (every render is kept)") from None
         if interruption(exc) is None:
             raise
-        raise Interrupted(f"all {len(combos)} renders are stored in {out_dir}, the differences, tables and contact "
+        raise Interrupted(f"all {len(todo)} renders are stored in {out_dir}, the differences, tables and contact "
                           "sheet not all written: run the same command again to write them (every render is kept)"
                           ) from exc
     return result
@@ -1043,6 +1124,14 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
         for ci, fv in enumerate(result.params[0][1]):
             values = (fv,) + tuple(rest)
             record = by_values[values]
+            prev = (result.params[0][1][ci - 1],) + tuple(rest) if ci > 0 else None
+            if "skipped" in record or ci == 0 or "skipped" in by_values[prev]:
+                # no difference: one left by an earlier sweep, to another neighbour, would be taken for it
+                with contextlib.suppress(FileNotFoundError):
+                    os.remove(os.path.join(out_dir, "diff_" + record["name"] + ".png"))
+            if "skipped" in record:  # no image (review90): nothing read, nothing differenced
+                prev_img = None
+                continue
             mask = (masks or {}).get(values)
             if mask is not None:
                 record["medium_share"] = float(mask.mean())
@@ -1055,11 +1144,10 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
             if ref_img is not None and "rmse_vs_reference" not in record:
                 record.update(_vs_reference(img, ref_img, mask))
             record["diff_to"] = None
-            if ci == 0:  # no difference: one left by an earlier sweep, to another neighbour, would be taken for it
-                with contextlib.suppress(FileNotFoundError):
-                    os.remove(os.path.join(out_dir, "diff_" + record["name"] + ".png"))
-            if ci > 0:
-                prev = (result.params[0][1][ci - 1],) + tuple(rest)
+            if ci > 0 and prev_img is None:  # the previous value's combination skipped: no image to difference
+                record["diff"] = (f"no difference: the previous value, {names[0]}={prev[0]} "
+                                  f"({by_values[prev]['name']}), was skipped (no image)")
+            elif ci > 0:
                 record["diff_to"] = config_name(dict(zip(names, prev, strict=True)))
                 d = _difference(record, img, prev_img, out_dir, map_it=shown, mask=mask)
                 if shown:
@@ -1088,7 +1176,9 @@ def no_effect(params, digests: dict) -> dict:
             continue
         groups: dict = {}
         for combo, d in digests.items():
-            groups.setdefault(combo[:p] + combo[p + 1:], set()).add(d)
+            groups.setdefault(combo[:p] + combo[p + 1:], []).append(d)
+        # a row of one image (its other values' combinations skipped, review90) compares nothing
+        groups = {k: set(g) for k, g in groups.items() if len(g) > 1}
         if groups and all(len(g) == 1 for g in groups.values()):
             every = " in every combination of the others" if len(params) > 1 else ""
             why = TIME_ONLY.get(name) or ("it has no effect on this scene's renders (an option the integrator "
@@ -1143,7 +1233,7 @@ def _write_tables(result: SweepResult, out_dir: str) -> None:
     names = [n for n, _ in result.params]
     cols = names + ["seconds", "first_s", "kept", "max_abs_diff", "mean_abs_diff", "pixels_over_1_255", "diff_to",
                     "rmse_vs_reference", "max_abs_vs_reference", "medium_share", "mean_abs_diff_medium",
-                    "rmse_vs_reference_medium"]
+                    "rmse_vs_reference_medium", "diff", "skipped"]
     with io.atomic_path(os.path.join(out_dir, "results.csv"), ".csv") as tmp, \
              open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)

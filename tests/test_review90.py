@@ -1,0 +1,185 @@
+"""Review 90: a sweep over two axes one of whose combinations cannot be rendered (``order=post`` with
+``interpolation=goss``) renders the others and says which it skipped and why."""
+
+import csv
+import json
+import shutil
+
+import pytest
+
+from rcq import cli
+
+SWEEP = ["sweep", "demo", "--param", "order=post,pre", "--param", "interpolation=trilinear,goss",
+         "-D", "res=8", "--spp", "1"]
+SKIPPED = "order-post_interpolation-goss"
+RENDERED = ["order-post_interpolation-trilinear", "order-pre_interpolation-trilinear", "order-pre_interpolation-goss"]
+WHY = "interpolation='goss' needs order='pre'"
+
+
+def _run(args, capsys):
+    rc = cli.main(args)
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def _records(out):
+    table = json.loads((out / "results.json").read_text("utf-8"))
+    return table, {r["name"]: r for r in table["records"]}
+
+
+@pytest.fixture
+def sheet_texts(monkeypatch):
+    """The titles the contact sheet writes (matplotlib's Figure.text, recorded)."""
+    from matplotlib.figure import Figure
+
+    said = []
+    real = Figure.text
+
+    def text(self, x, y, s, *a, **kw):
+        said.append(s)
+        return real(self, x, y, s, *a, **kw)
+
+    monkeypatch.setattr(Figure, "text", text)
+    return said
+
+
+def test_the_valid_combinations_render_and_the_invalid_one_is_skipped(tmp_path, capsys, sheet_texts):
+    """``rcq sweep demo --param order=post,pre --param interpolation=trilinear,goss -o DIR -D res=8``: the
+    report's two axes at once.
+
+    Before: exit 2 and nothing written: "sweep: --param order=post --param interpolation=goss:
+    interpolation='goss' needs order='pre' ...", the 3 valid combinations of 4 unrendered. Now: exit 0, the 3
+    rendered ([1/3] .. [3/3]), the fourth said skipped with its reason in a progress line, in results.json
+    (its record's ``skipped``, the table's ``skipped``), in results.csv's ``skipped`` column and on its cell of
+    the contact sheet; no image of it. The first parameter (order) is differenced: pre/trilinear against
+    post/trilinear (a difference, diff_to set), pre/goss has no difference (its previous value, post/goss,
+    has no image): ``diff_to`` null, ``diff`` saying so, no diff_ PNG, "vs post: skipped" on the sheet."""
+    out = tmp_path / "sw"
+    rc, said, err = _run(SWEEP + ["-o", str(out)], capsys)
+    assert rc == 0, err
+    assert f"skipped {SKIPPED} (order=post, interpolation=goss): {WHY}" in said, said
+    assert "[3/3] order-pre_interpolation-goss" in said and "[4/" not in said, said
+    assert f"3 renders (1 combination skipped: {SKIPPED}; why in results.json)" in said, said
+    for name in RENDERED:
+        assert (out / f"{name}.exr").is_file() and (out / f"{name}.png").is_file()
+    assert not list(out.glob(f"*{SKIPPED}*")), sorted(p.name for p in out.iterdir())
+    table, recs = _records(out)
+    assert list(table["skipped"]) == [SKIPPED] and table["skipped"][SKIPPED].startswith(WHY)
+    assert len(table["records"]) == 4 and recs[SKIPPED]["skipped"].startswith(WHY)
+    assert "seconds" not in recs[SKIPPED] and "key" not in recs[SKIPPED]
+    assert recs["order-pre_interpolation-trilinear"]["diff_to"] == "order-post_interpolation-trilinear"
+    assert recs["order-pre_interpolation-trilinear"]["max_abs_diff"] > 0
+    goss = recs["order-pre_interpolation-goss"]
+    assert goss["diff_to"] is None and "max_abs_diff" not in goss and goss["seconds"] > 0
+    assert goss["diff"] == f"no difference: the previous value, order=post ({SKIPPED}), was skipped (no image)"
+    assert (out / "diff_order-pre_interpolation-trilinear.png").is_file()
+    assert not (out / "diff_order-pre_interpolation-goss.png").is_file()
+    with open(out / "results.csv", newline="", encoding="utf-8") as fh:
+        rows = {(r["order"], r["interpolation"]): r for r in csv.DictReader(fh)}
+    assert len(rows) == 4 and rows[("post", "goss")]["skipped"].startswith(WHY)
+    assert rows[("post", "goss")]["seconds"] == "" and rows[("pre", "goss")]["skipped"] == ""
+    assert (out / "contact_sheet.png").is_file()
+    assert any(t.startswith("order=post\ninterpolation=goss\nskipped:") for t in sheet_texts), sheet_texts
+    assert "vs post: skipped" in sheet_texts and "vs post: max" in " ".join(sheet_texts), sheet_texts
+
+
+def test_a_resumed_sweep_skips_it_again_and_sets_aside_an_image_under_its_name(tmp_path, capsys):
+    """The same sweep run again, then with a stale image and record under the skipped combination's name
+    (left by an earlier run: a copy of post/trilinear's), then with ``--fresh``.
+
+    Before: each run refused (exit 2), as the first. Now: the rerun keeps the 3 images ("done before, kept"
+    3 times, nothing rendered) and skips the fourth again, not taking it for missing; the stale files under
+    its name are moved into earlier/ (not this sweep's: its combination renders nothing) and the tables
+    still name it skipped; ``--fresh`` renders the 3 again (no "kept"), removes earlier/, and skips it."""
+    out = tmp_path / "sw"
+    assert _run(SWEEP + ["-o", str(out)], capsys)[0] == 0
+    rc, said, err = _run(SWEEP + ["-o", str(out)], capsys)
+    assert rc == 0, err
+    assert said.count("done before, kept") == 3 and f"skipped {SKIPPED}" in said and "re-rendered" not in said, said
+    table, recs = _records(out)
+    assert all(recs[n]["kept"] is True for n in RENDERED) and "kept" not in recs[SKIPPED]
+    assert list(table["skipped"]) == [SKIPPED]
+
+    src = "order-post_interpolation-trilinear"
+    for ext in (".exr", ".png"):
+        shutil.copy(out / f"{src}{ext}", out / f"{SKIPPED}{ext}")
+    rec = json.loads((out / f"{src}.json").read_text("utf-8"))
+    rec.update(config={"order": "post", "interpolation": "goss"}, name=SKIPPED)
+    (out / f"{SKIPPED}.json").write_text(json.dumps(rec), "utf-8")
+    rc, said, err = _run(SWEEP + ["-o", str(out)], capsys)
+    assert rc == 0, err
+    assert said.count("done before, kept") == 3 and "moved to" in said, said
+    assert sorted(p.name for p in (out / "earlier").iterdir()) == sorted(f"{SKIPPED}{e}" for e in
+                                                                        (".exr", ".png", ".json"))
+    assert not list(out.glob(f"{SKIPPED}*"))
+    table, recs = _records(out)
+    assert recs[SKIPPED].get("skipped", "").startswith(WHY) and "seconds" not in recs[SKIPPED]
+
+    rc, said, err = _run(SWEEP + ["-o", str(out), "--fresh"], capsys)
+    assert rc == 0, err
+    assert "kept" not in said and said.count(" s (first ") == 3 and f"skipped {SKIPPED}" in said, said
+    assert not (out / "earlier").exists() and not list(out.glob(f"*{SKIPPED}*"))
+    table, recs = _records(out)
+    assert all(recs[n]["kept"] is False for n in RENDERED) and list(table["skipped"]) == [SKIPPED]
+
+
+@pytest.mark.parametrize("extra, said", [
+    # the invalid combination as the reference: its errors would be against no image
+    (["--reference", "order=post", "--reference", "interpolation=goss"],
+     "sweep: --reference order=post --reference interpolation=goss: interpolation='goss' needs order='pre'"),
+    # no combination renders: the error as before
+    (["--param", "order=post", "--param", "interpolation=goss"],
+     "sweep: --param order=post --param interpolation=goss: interpolation='goss' needs order='pre'"),
+    # a bad value in one combination of several that render: refused as before, before anything is written
+    (["--param", "order=post,pre", "--param", "samples_per_voxel=0.1,1"],
+     "sweep: --param order=post --param samples_per_voxel=0.1: 'samples_per_voxel' must lie in [0.5, 64]"),
+    # a value that no combination can use (order is post in every one): refused, not half the sweep skipped
+    (["--param", "interpolation=trilinear,goss", "--param", "f=1,2"],
+     "no combination of this sweep can use --param interpolation=goss"),
+])
+def test_what_still_refuses_the_whole_sweep(tmp_path, capsys, extra, said):
+    """Where skipping would hide a mistake, the sweep is refused with nothing written (exit 2).
+
+    Before, the first was refused by the same combination as a --param ("sweep: --param order=post --param
+    interpolation=goss: ..."); now as the --reference, adding that a reference must render. The second and
+    third, before and now alike (the error of the first combination that fails). The fourth,
+    ``interpolation=trilinear,goss`` on demo's ``order=post`` swept with ``f=1,2``, would skip 2 of 4
+    combinations (every goss one): refused, as before, now naming goss as usable by no combination. The
+    reference's case sweeps the first test's two axes."""
+    out = tmp_path / "sw"
+    base = ["sweep", "demo", "-D", "res=8", "--spp", "1", "-o", str(out)]
+    if extra[0] == "--reference":
+        base += SWEEP[2:6]
+    rc, _, err = _run(base + extra, capsys)
+    assert rc == 2 and said in err, err
+    assert not out.exists()
+
+
+def test_no_effect_needs_two_rendered_values_to_compare():
+    """:func:`rcq.analysis.sweep.no_effect` on made-up digests of a 2 x 2 sweep of a (1, 2) and b (x, y)
+    whose (2, x) and (1, y) were skipped: (1, x) and (2, y) rendered, no two images differ in one parameter
+    only. Before: both a and b named as having no effect, "its 2 values gave the same image, bit for bit",
+    from rows of one image each (nothing compared). Now: neither. With (2, x) rendered as (1, x)'s image,
+    a is named (that row compares its two values), b not (no row of b has two images)."""
+    from rcq.analysis.sweep import no_effect
+
+    params = [("a", ["1", "2"]), ("b", ["x", "y"])]
+    assert no_effect(params, {("1", "x"): "P", ("2", "y"): "Q"}) == {}
+    assert list(no_effect(params, {("1", "x"): "P", ("2", "x"): "P", ("2", "y"): "Q"})) == ["a"]
+
+
+def test_on_dask_workers_the_same_three_render_and_the_fourth_is_skipped(tmp_path, capsys):
+    """The first test's sweep with ``--workers 2`` (a local Dask cluster: results come back as they finish,
+    by their task's index, which now counts the rendered combinations only).
+
+    Before: refused as serially. Now: the same 3 images, bit for bit, as the serial run's, each under its own
+    combination's name, and the same skipped one."""
+    serial, dask = tmp_path / "serial", tmp_path / "dask"
+    assert _run(SWEEP + ["-o", str(serial), "-q"], capsys)[0] == 0
+    rc, _, err = _run(SWEEP + ["-o", str(dask), "-q", "--workers", "2"], capsys)
+    assert rc == 0, err
+    for name in RENDERED:
+        assert (serial / f"{name}.exr").read_bytes() == (dask / f"{name}.exr").read_bytes(), name
+    a, b = _records(serial)[1], _records(dask)[1]
+    assert a[SKIPPED] == b[SKIPPED] and "skipped" in a[SKIPPED]
+    assert all(a[n]["key"] == b[n]["key"] and a[n].get("max_abs_diff") == b[n].get("max_abs_diff") for n in RENDERED)
