@@ -183,3 +183,107 @@ def test_on_dask_workers_the_same_three_render_and_the_fourth_is_skipped(tmp_pat
     a, b = _records(serial)[1], _records(dask)[1]
     assert a[SKIPPED] == b[SKIPPED] and "skipped" in a[SKIPPED]
     assert all(a[n]["key"] == b[n]["key"] and a[n].get("max_abs_diff") == b[n].get("max_abs_diff") for n in RENDERED)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 2. rcq compare --media-only: shapes of included files and of shape groups
+
+
+def _included_scene(tmp_path, version="3.0.0"):
+    """A homogeneous cube's medium (conftest's scene: a sky, a camera on +z) with three shapes rcq does not
+    draw: a rectangle 'backdrop' in parts/back.xml (<include>d by the scene, of scene ``version``), a disk
+    'floor' in parts/floor.xml (included by back.xml, found beside it as Mitsuba finds it), and an instance
+    'wall' of a shape group holding a diffuse rectangle."""
+    from tests.conftest import homogeneous_cube_xml
+
+    (tmp_path / "parts").mkdir()
+    (tmp_path / "parts" / "back.xml").write_text(f"""<scene version="{version}">
+    <shape type="rectangle" id="backdrop">
+        <transform name="to_world"><scale value="5"/><translate value="0, 0, -2"/></transform>
+        <bsdf type="diffuse"/>
+    </shape>
+    <include filename="floor.xml"/>
+</scene>""", encoding="utf-8")
+    (tmp_path / "parts" / "floor.xml").write_text("""<scene version="3.0.0">
+    <shape type="disk" id="floor">
+        <transform name="to_world"><rotate x="1" angle="-90"/><scale value="3"/><translate value="0, -1.5, 0"/>
+        </transform>
+    </shape>
+</scene>""", encoding="utf-8")
+    shapes = """
+    <include filename="parts/back.xml"/>
+    <shape type="shapegroup" id="group"><shape type="rectangle" id="w"><bsdf type="diffuse"/></shape></shape>
+    <shape type="instance" id="wall"><ref id="group"/>
+        <transform name="to_world"><translate value="0, 0, -3"/></transform>
+    </shape>"""
+    homogeneous_cube_xml(tmp_path / "scene.xml", shapes=shapes)
+    return str(tmp_path / "scene.xml")
+
+
+def test_media_only_leaves_out_shapes_of_included_files_and_instances(tmp_path, capsys):
+    """``rcq compare scene.xml --media-only --quick --res 8`` on :func:`_included_scene`.
+
+    Before: exit 2, "--media-only left in 3 shape(s) that are no medium's boundary ('backdrop' (Rectangle),
+    'floor' (Disk), 'wall' (Instance)): they are not top-level <shape>s of the scene file (an included file or
+    a shape group); remove them from a copy of the scene". Now: the included files holding shapes are inlined
+    (as Mitsuba reads them: floor.xml found beside back.xml) and their shapes left out, the instance and its
+    group too: the media-only scene has the cube alone (1 shape, every one a medium's boundary), and the
+    compare runs (exit 0 or 1: its verdict), saying it left the 3 out by name."""
+    from rcq.io.scene import load_scene_with
+    from rcq.volume.grid import undrawn_shapes
+
+    scene = _included_scene(tmp_path)
+    full = load_scene_with(scene, size=8)
+    assert undrawn_shapes(full) == ["'backdrop' (Rectangle)", "'floor' (Disk)", "'wall' (Instance)"]
+    kept = load_scene_with(scene, size=8, media_only=True)
+    assert len(kept.shapes()) == 1 and kept.shapes()[0].is_medium_transition() and undrawn_shapes(kept) == []
+    rc, out, err = _run(["compare", scene, "-o", str(tmp_path / "out"), "--quick", "--res", "8", "--media-only"],
+                        capsys)
+    assert rc in (0, 1), err
+    assert "leave out 3 shape(s)" in out + err and "'floor' (Disk)" in out + err, out + err
+    report = json.loads((tmp_path / "out" / "compare.json").read_text("utf-8"))
+    assert report["media_only"] == {"dropped": ["'backdrop' (Rectangle)", "'floor' (Disk)", "'wall' (Instance)"]}
+
+
+def test_media_only_names_an_included_file_of_another_version_and_what_to_do(tmp_path, capsys):
+    """The same scene whose parts/back.xml is ``<scene version="2.0.0">`` (Mitsuba reads its names by that
+    version; inlined into the 3.0.0 scene they would be read as 3.0.0's, so rcq leaves it as it is).
+
+    Before: "they are not top-level <shape>s of the scene file (an included file or a shape group); remove them
+    from a copy of the scene". Now: exit 2 before rendering, naming the file, its version and the scene's, and
+    the two ways out (the scene's version, or a copy without those shapes included in its place); the left
+    shapes are the two of back.xml (the floor.xml it includes is not reached), the instance no longer."""
+    scene = _included_scene(tmp_path, version="2.0.0")
+    rc, _, err = _run(["compare", scene, "-o", str(tmp_path / "out"), "--quick", "--res", "8", "--media-only"],
+                      capsys)
+    assert rc == 2, err
+    assert "left in 2 shape(s) that are no medium's boundary ('backdrop' (Rectangle), 'floor' (Disk))" in err, err
+    assert "they are in 'parts/back.xml' (<scene version=\"2.0.0\">, the scene's is 3.0.0)" in err, err
+    assert "give that file the scene's version" in err and "include the copy" in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_media_only_xml_inlines_a_file_included_twice_and_drops_instances(tmp_path):
+    """:func:`rcq.io.scene._media_only` by hand: a scene including part.xml twice (a null-BSDF sphere, kept,
+    and a diffuse rectangle, dropped, each time: Mitsuba loads both copies), a shape group referenced by an
+    instance, and a nested shape group in an instance. Kept: the two spheres; dropped: both rectangles, both
+    instances and the group. A file including itself stays an <include> (Mitsuba refuses its recursion)."""
+    import xml.etree.ElementTree as ET
+
+    from rcq.io.scene import _media_only
+
+    (tmp_path / "part.xml").write_text("""<scene version="3.0.0">
+    <shape type="sphere"><bsdf type="null"/></shape><shape type="rectangle"><bsdf type="diffuse"/></shape>
+</scene>""", encoding="utf-8")
+    (tmp_path / "loop.xml").write_text('<scene version="3.0.0"><include filename="loop.xml"/>'
+                                       '<shape type="rectangle"/></scene>', encoding="utf-8")
+    text = """<scene version="3.0.0"><include filename="part.xml"/><include filename="part.xml"/>
+    <shape type="shapegroup" id="g"><shape type="sphere"/></shape>
+    <shape type="instance" id="i1"><ref id="g"/></shape>
+    <shape type="instance" id="i2"><shape type="shapegroup"><shape type="sphere"/></shape></shape>
+    </scene>"""
+    root = ET.fromstring(_media_only(text, str(tmp_path / "scene.xml")))
+    assert [(el.tag, el.get("type")) for el in root] == [("shape", "sphere"), ("shape", "sphere")]
+    looped = ET.fromstring(_media_only('<scene version="3.0.0"><include filename="loop.xml"/></scene>',
+                                       str(tmp_path / "scene.xml")))
+    assert [el.tag for el in looped] == ["include"]

@@ -1131,9 +1131,16 @@ def media_only_scene_check(scene, scene_path: str, defines: dict, res: int) -> l
     kept = load_scene_with(scene_path, defines, size=res, media_only=True)
     left = undrawn_shapes(kept)
     if left:
+        from rcq.io.scene import media_only_includes
+
+        files = media_only_includes(scene_path, defines)
+        where = (f"they are in {', '.join(files)}, which rcq leaves as it is (it inlines the included files of the "
+                 "scene's version, once each, to leave their shapes out): give that file the scene's version "
+                 "(its properties named as that version names them), or delete those <shape>s from a copy of it "
+                 "and include the copy") if files else \
+            "they are no <shape> of the scene file nor of a file it includes: remove them from a copy of the scene"
         raise OptionError(f"compare: --media-only left in {len(left)} shape(s) that are no medium's boundary "
-                          f"({', '.join(left[:6])}): they are not top-level <shape>s of the scene file (an "
-                          "included file or a shape group); remove them from a copy of the scene")
+                          f"({', '.join(left[:6])}): {where}")
     if dropped and not kept.emitters():
         raise OptionError(f"compare: --media-only leaves out {', '.join(dropped[:6])}, the scene's only light: "
                           "both renders would be 0 and the test pass whatever raycast does; give a copy of the "

@@ -329,7 +329,7 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     if box_filter:
         text = _box_filters(text if text is not None else _xml_text(path))
     if media_only:
-        text = _media_only(text if text is not None else _xml_text(path))
+        text = _media_only(text if text is not None else _xml_text(path), path, defines)
     if text is not None:
         # a -D whose only $uses were the film's sizes (or a sampler's other properties), now written out or
         # gone: Mitsuba would refuse it as unused
@@ -455,11 +455,24 @@ def _sensor_inlined(path: str, root=None, defines: dict | None = None, _seen=Non
     compare`` on a scene whose camera is in ``<include filename="camera.xml"/>`` failed: "has no <film> in a
     <sensor> to set the image size of", since its ``--res`` always applies; the agreement's box filter and
     independent sampler were not given to it.)"""
+    return _inlined(path, root, defines, _has_film, every=False, _seen=_seen)
+
+
+def _has_shape(root) -> bool:
+    return any(el.tag == "shape" for el in root.iter())
+
+
+def _inlined(path: str, root, defines: dict | None, holds, every: bool, _seen=None):
+    """The scene's XML tree (``root``, else parsed from ``path``) with the ``<include>``s of files that ``holds``
+    (a test of a parsed file, its own includes inlined) replaced by their contents, as :func:`_sensor_inlined`
+    says; the first only (``every=False``, and none where ``root`` itself holds it), or each (``every=True``,
+    :func:`_media_only`'s shapes). An included file of another version than the scene's stays an
+    ``<include>``, as does one included a second time (``every=False``) or within itself (``every=True``)."""
     import copy
     import re
 
     root = _root(path) if root is None else root
-    if _has_film(root):
+    if not every and holds(root):
         return root
     folder = os.path.dirname(os.path.abspath(path))
     seen = {os.path.abspath(path)} if _seen is None else _seen
@@ -469,23 +482,27 @@ def _sensor_inlined(path: str, root=None, defines: dict | None = None, _seen=Non
     def fill(name):
         return re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
 
-    for i, el in enumerate(list(root)):
+    for el in list(root):
         if el.tag != "include" or not el.get("filename"):
             continue
         name = fill(el.get("filename"))
         full = name if os.path.isabs(name) else os.path.join(folder, name)
         if not os.path.isfile(full) or os.path.abspath(full) in seen:
             continue
-        seen.add(os.path.abspath(full))
+        # every=True: the files above this one alone (a file included twice, not within itself, is inlined twice)
+        inner_seen = seen | {os.path.abspath(full)} if every else seen
+        if not every:
+            seen.add(os.path.abspath(full))
         try:
             inner = _root(full)
         except SceneError:
             continue  # Mitsuba says what is wrong with it when it loads the scene
         if inner.tag != "scene" or inner.get("version") != root.get("version"):
             continue  # another version's names (Mitsuba upgrades them per file): left to Mitsuba
-        inner = _sensor_inlined(full, copy.deepcopy(inner), {**{d.get("name"): d.get("value")
-                                                               for d in inner.iter("default")}, **values}, seen)
-        if not _has_film(inner):
+        inner = _inlined(full, copy.deepcopy(inner), {**{d.get("name"): d.get("value")
+                                                         for d in inner.iter("default")}, **values},
+                         holds, every, inner_seen)
+        if not holds(inner):
             continue
         here = os.path.dirname(os.path.abspath(full))
         for child in inner.iter("include"):  # its own includes, which Mitsuba finds beside it
@@ -493,10 +510,12 @@ def _sensor_inlined(path: str, root=None, defines: dict | None = None, _seen=Non
             if given and not os.path.isabs(fill(given)) and here != folder:
                 child.set("filename", os.path.join(here, fill(given)))
         kept = [c for c in inner if not (c.tag == "default" and c.get("name") in values)]
+        i = list(root).index(el)
         root.remove(el)
         for j, child in enumerate(kept):
             root.insert(i + j, child)
-        return root
+        if not every:
+            return root
     return root
 
 
@@ -519,27 +538,75 @@ def _xml_text(path: str) -> str:
     return ET.tostring(_sensor_inlined(path), encoding="unicode")
 
 
-def _media_only(text: str) -> str:
+def _media_only(text: str, path: str | None = None, defines: dict | None = None) -> str:
     """``text`` without its scene's ``<shape>``s that are no medium's boundary (no ``interior`` nor ``exterior``,
     a ``<ref>`` or a nested ``<medium>``), and their area ``<emitter>``s with them: a floor, a backdrop
     rectangle, a mesh, which rcq's integrators do not draw and volpath does. A shape with a ``null`` BSDF (nested,
     or a ``<ref>`` to a top-level one) and no emitter is kept: drawn by neither, it still ends volpath's ray
-    segments (review73's clipped camera). Shapes in included files or shape groups are not reached here."""
+    segments (review73's clipped camera). The ``<include>``d files (of the scene file ``path``) that hold shapes
+    are inlined first (:func:`_inlined`, as Mitsuba reads them); every ``instance`` is left out with the
+    ``shapegroup``s (rcq draws no instance: :func:`rcq.volume.grid.undrawn_shapes` names each; Mitsuba's shape
+    groups take no emitter, nor does rcq read a medium in one). Before (review90), shapes in an included file or
+    a shape group were left in, and ``rcq compare --media-only`` refused them ("remove them from a copy of the
+    scene")."""
     import xml.etree.ElementTree as ET
 
     root = ET.fromstring(text)
+    if path is not None:
+        root = _inlined(path, root, defines, _has_shape, every=True)
     nulls = {el.get("id") for el in root if el.tag == "bsdf" and el.get("type") == "null" and el.get("id")}
-    for el in list(root):
-        if el.tag != "shape" or el.get("type") in ("shapegroup", "instance"):
-            continue
-        if any(c.tag in ("ref", "medium") and c.get("name") in ("interior", "exterior") for c in el):
-            continue
+
+    def invisible(el) -> bool:  # a null BSDF and no emitter: drawn by neither, kept
         null = any((c.tag == "bsdf" and c.get("type") == "null")
                    or (c.tag == "ref" and c.get("id") in nulls and c.get("name") in (None, "bsdf")) for c in el)
-        if null and not any(c.tag == "emitter" for c in el):
+        return null and not any(c.tag == "emitter" for c in el)
+
+    groups = []
+    for el in list(root):
+        if el.tag != "shape":
             continue
+        if el.get("type") == "shapegroup":
+            groups.append(el)
+            continue
+        if el.get("type") != "instance":
+            if any(c.tag in ("ref", "medium") and c.get("name") in ("interior", "exterior") for c in el):
+                continue
+            if invisible(el):
+                continue
         root.remove(el)
+    referenced = {r.get("id") for r in root.iter("ref")}  # (by an instance of an included file left as it is)
+    for group in groups:
+        if group.get("id") not in referenced:
+            root.remove(group)
     return ET.tostring(root, encoding="unicode")
+
+
+def media_only_includes(path: str, defines: dict | None = None) -> list[str]:
+    """The ``<include>``s that :func:`_media_only` leaves as they are though their files hold shapes, each as
+    ``'NAME' (why)``: a file of another scene version than the scene's (Mitsuba reads its names by its own
+    version: not inlined), or one included within itself."""
+    import re
+    import xml.etree.ElementTree as ET
+
+    root = _inlined(path, ET.fromstring(_xml_text(path)), defines, _has_shape, every=True)
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in (defines or {}).items()})
+    folder = os.path.dirname(os.path.abspath(path))
+    out = []
+    for el in root.iter("include"):
+        name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), el.get("filename") or "")
+        full = name if os.path.isabs(name) else os.path.join(folder, name)
+        try:
+            inner = _root(full)
+        except SceneError:
+            continue
+        if not _has_shape(inner) and not any(c.tag == "include" for c in inner.iter()):
+            continue
+        version = inner.get("version")
+        why = (f"<scene version=\"{version}\">, the scene's is {root.get('version')}"
+               if version != root.get("version") else "included within itself")
+        out.append(f"{el.get('filename')!r} ({why})")
+    return out
 
 
 def _independent_samplers(text: str) -> str:
