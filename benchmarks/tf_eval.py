@@ -24,6 +24,10 @@ its own cached kernel:
 * ``no_memory``: ``now`` with the grid's lookup replaced by the ripple-free sphere 1 - r^2/0.42^2 (clipped)
   computed from the point (no gathers, no index arithmetic, no interpolation; other images and samples:
   compare time per sample): the bound on what any layout of the data could gain;
+* ``probe_noexp``: the transmittance's exponential e^-tau replaced by max(1 - tau, 0) (wrong; the same
+  samples, as the termination tests tau): what the exponential's place on the sample's chain costs;
+* ``probe_nolog``: -ln(1 - alpha) replaced by alpha (1 + alpha / 2) (wrong; other samples: compare time
+  per sample): what the optical depth's logarithm costs;
 * ``none``: no TF (opacity 0.5 clip(v), colour v): other opacities, so other samples are taken (fewer:
   compare time per sample, and with care: the rays' set-up is shared by fewer samples).
 
@@ -42,8 +46,8 @@ import time
 import drjit as dr
 from common import BENCH_TF, git_rev, machine, save_json, sphere_density, volume_scene
 
-VERSIONS = ["now", "same", "literal", "lean_depth", "lean_depth_clip", "gather", "gather_packet", "hinge", "twice",
-            "no_memory", "none"]
+VERSIONS = ["now", "same", "probe_noexp", "probe_nolog", "literal", "lean_depth", "lean_depth_clip", "gather",
+            "gather_packet", "hinge", "twice", "no_memory", "none"]
 
 
 def main(argv=None) -> int:
@@ -155,7 +159,20 @@ def main(argv=None) -> int:
         tau = dr.select(a < opacity.LOG1P_SWITCH, a * p, -dr.log(1.0 - a))
         return dr.select(a >= 1.0, opacity.TAU_MAX, tau)
 
-    depth_of = {"lean_depth": lean_depth, "lean_depth_clip": lambda a: lean_depth(a, True)}
+    import rcq.optics.composite.floating as fl
+
+    ftb_step = fl.ftb_step
+
+    def noexp_step(state, tau_k, color_k=None):
+        tau_k = dr.minimum(tau_k, opacity.TAU_MAX)
+        empty = tau_k == 0.0
+        tau, tau_err = fl.kahan_add(state.tau, state.tau_err, tau_k, empty)
+        T = dr.maximum(1.0 - tau, 0.0)
+        C, C_err = fl.kahan_add(state.C, state.C_err, fl.ftb_weight(state.T, T, tau_k) * color_k, empty)
+        return fl.FrontToBack(tau, tau_err, C, C_err, T)
+
+    depth_of = {"probe_nolog": lambda a: dr.clip(a, 0.0, 1.0) * dr.fma(dr.clip(a, 0.0, 1.0), 0.5, 1.0),
+                "lean_depth": lean_depth, "lean_depth_clip": lambda a: lean_depth(a, True)}
     impl = {"twice": twice, "now": original, "literal": literal, "gather": gather, "gather_packet": gather_packet,
             "hinge": hinge, "none": none}
 
@@ -178,6 +195,7 @@ def main(argv=None) -> int:
             lookup.__dict__.pop("eval", None)
         LinearTF.eval = impl.get(version, original)
         march.neg_log1m = depth_of.get(version, opacity.neg_log1m)
+        fl.ftb_step = noexp_step if version == "probe_noexp" else ftb_step
 
     def frame():
         img = mi.render(scene, spp=1)
