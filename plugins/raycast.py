@@ -220,6 +220,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         self._rendering = threading.local()  # render()'s depth in this thread (see render)
         self._finals = None  # during a render a derivative of its rays may follow: sample()'s states (render)
         self._keeping = False  # ... and they are kept (VolumeRenderer.keeps_final)
+        self._pieces = False  # ... or the rays' pieces inside the medium's shape alone (VolumeRenderer.keeps_pieces)
 
     @property
     def options(self) -> RaycastOptions:
@@ -374,8 +375,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             if kept is not None:  # (the key read with _rays' samples a pixel)
                 self.renderer.grids(scene)
                 key, options, state = kept
+                # (the state's T, or its pieces alone: one value a ray)
+                width = dr.width(state["T"]) if "T" in state else dr.width(state["intervals"][0][0])
                 if (options is self.renderer.options and key == self._final_key(scene, sensor, params, spp)
-                        and dr.width(state["T"]) == dr.width(pos)):
+                        and width == dr.width(pos)):
                     final = state
             # The adjoint radiance of each ray: the splatting and weight division differentiated.
             with dr.resume_grad():
@@ -450,7 +453,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         return (id(scene), id(sensor), _held_values(mi.traverse(sensor)), sensor.sampler().class_name(),
                 int(spp), _held_values(params), objects, self.renderer._grid_key)
 
-    #: the most bytes of final states (28 a ray: review71) that the images awaiting their backward pass keep
+    #: the most bytes of final states (28 a ray: review71; 8 more a piece of the ray inside a medium's shape that
+    #: is not its grid's box: review87) that the images awaiting their backward pass keep
     #: together; an image rendered beyond it keeps none, and its backward pass marches its rays again (the same
     #: gradient, one forward render more): a loss over many large views rendered before one backward held them
     #: all (review83: 5.8 MiB a 128^2 x 16 spp image; 117 MB at 512^2 x 16 spp)
@@ -486,17 +490,20 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 # of samples, other seeds than one wavefront's) and keeps its final state for render_backward
                 replay = bool(inputs) and self._replays_primal(op)
                 keep = replay and self.renderer.keeps_final(scene, inputs)
+                # (a medium in a shape that is not its grid's box: the rays' pieces inside it, for the replay)
+                pieces = replay and self.renderer.keeps_pieces(scene)
             except BaseException:  # a Ctrl-C while it reads a large grid too
                 self.renderer.sensor = None
                 raise
             self._rendering.depth = 1
-            self._finals, self._keeping = ([] if replay else None), keep
+            self._finals, self._keeping, self._pieces = ([] if replay else None), keep, pieces
             _outer_binding_starts()
             try:
                 image = super().render(scene, sensor, seed, spp, develop, evaluate)
                 if replay and len(self._finals) != 1:  # samples_per_pass: Mitsuba's passes, their own seeds
                     op._rcq_passes = len(self._finals)
-                elif keep and _room_to_keep(op, self._finals[0], self.keep_final_bytes):
+                elif (keep or pieces) and self._finals[0] and _room_to_keep(op, self._finals[0],
+                                                                            self.keep_final_bytes):
                     # the samples a pixel read after the render: Mitsuba's render sets the sampler's count to
                     # mi.render's spp (where one is given; render_backward's rays take it from a clone: _rays)
                     op._rcq_final = (self._final_key(scene, op.sensor, op.params, op.sensor.sampler().sample_count()),
@@ -512,9 +519,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # Mitsuba's render passes the rendered sensor's medium (None: the camera is outside every medium);
         # the sensor itself is noted by render() (None where sample() is called otherwise)
         _refuse_other_variant(self)
-        final = {} if self._finals is not None and self._keeping else None  # kept for render_backward
+        # kept for render_backward: the final state, or the pieces alone
+        final = {} if self._finals is not None and (self._keeping or self._pieces) else None
         L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True,
-                                              final=final)
+                                              final=final, state=self._keeping)
         if self._finals is not None:
             self._finals.append(final)
         return L, valid, aovs
@@ -538,8 +546,12 @@ _KEPT = weakref.WeakKeyDictionary()
 
 def _room_to_keep(op, final: dict, limit: int) -> bool:
     """Whether ``op``'s image may keep ``final`` (noted in :data:`_KEPT` where it may)."""
-    size = sum(dr.width(v) * 4 * (len(v) if isinstance(v, mi.Color3f) else 1)
-               for v in final.values() if v is not None and not isinstance(v, (bool, int, float, str)))
+    def nbytes(v):
+        if isinstance(v, (list, tuple)):  # the pieces inside the medium's shape: [(t_in, t_out), ...]
+            return sum(nbytes(x) for x in v)
+        return dr.width(v) * 4 * (len(v) if isinstance(v, mi.Color3f) else 1)
+
+    size = sum(nbytes(v) for v in final.values() if v is not None and not isinstance(v, (bool, int, float, str)))
     held = sum(b for o, b in list(_KEPT.items()) if getattr(o, "_rcq_final", None) is not None)
     if held + size > limit:
         return False

@@ -1066,6 +1066,20 @@ class VolumeRenderer:
 
     #: :meth:`keeps_final`: False, never (the backward pass marches its primal)
     keep_final = True
+    #: a medium in a shape that is not its grid's box: the forward render of an image whose gradient follows
+    #: keeps the rays' pieces inside the shape (:meth:`trace`'s ``keep["intervals"]``, 8 bytes a piece and
+    #: ray), with its final state or alone (:meth:`keeps_pieces`), and the backward pass marches them
+    #: instead of walking the shape again (two walks: the count of pieces, then the pieces); False: walked
+    #: again (the code before review87)
+    keep_intervals = True
+
+    def keeps_pieces(self, scene) -> bool:
+        """Whether the forward render of an image whose own rays the backward pass replays keeps the rays'
+        pieces inside the medium's shape (:attr:`keep_intervals`, one medium in a shape that is not its grid's
+        box: the pieces depend on the rays and the scene's shapes alone, which the kept state's key holds)."""
+        grids = self.grids(scene)
+        return (self.keep_intervals and not self._box_path and len(grids) == 1 and len(grids[0].shapes) == 1
+                and not self.random_beyond_pixels(scene))
 
     def _tf_final_plan(self, scene, inputs: dict) -> bool:
         """The forward render of an image whose gradient of the TF's colours or opacities follows marches the
@@ -1152,13 +1166,18 @@ class VolumeRenderer:
         return env.eval(si, active)
 
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None,
-              camera_medium=_SENSORS):
+              camera_medium=_SENSORS, intervals=None):
         """``(C, T, L_env, steps)`` of camera rays: the march and the environment seen through it.
 
         ``plan``: the march's pieces (default :meth:`plan`; :meth:`gradient_plan`
         for gradients); ``replay``, ``keep``: see :func:`rcq.march.march.march`; ``camera_medium``: the
         medium the camera rays start in (None: none; default: :attr:`sensor`'s, as volpath starts there).
-        Several volumes (one plan each) take :func:`rcq.march.march.march_volumes`."""
+        Several volumes (one plan each) take :func:`rcq.march.march.march_volumes`.
+
+        One medium in a shape that is not its grid's box: ``keep`` also receives the rays' pieces inside the
+        shape (``keep["intervals"]``, :func:`rcq.march.extent.medium_intervals`), and ``intervals`` given
+        (those pieces, kept by an earlier trace of these very rays in this very scene: :meth:`backward`'s
+        ``final``) are marched instead of walking the shape again."""
         plans = self.plans(scene) if plan is None else [plan]
         if len(plans) == 1:
             # the environment's single scattering (a seed per ray from the sampler: the replay of
@@ -1178,7 +1197,6 @@ class VolumeRenderer:
         jitter = None
         if self.options.jitter and sampler is not None:
             jitter = 1.0 - sampler.next_1d(active)  # in (0, 1]
-        intervals = None
         sensor_medium = camera_medium
         if sensor_medium is _SENSORS:  # volpath starts in the rendered sensor's medium
             sensor = self._sensor(scene)
@@ -1195,9 +1213,14 @@ class VolumeRenderer:
                                         jitter=jitter, keep=keep)
             return C, T, L_env, steps
         if not self._box_path:
-            g = plan.grid
-            inside0 = sensor_medium is not None and sensor_medium.ptr == g.medium.ptr
-            intervals = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
+            if intervals is None:
+                g = plan.grid
+                inside0 = sensor_medium is not None and sensor_medium.ptr == g.medium.ptr
+                intervals = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
+            if keep is not None:
+                keep["intervals"] = intervals
+        else:
+            intervals = None  # (the box test: no pieces are kept)
         # the box test: a camera inside the box whose sensor does not name the medium starts outside it, as
         # volpath's rays do (they leave the cube into its exterior); it sees none of the medium
         outside = self._box_path and not (sensor_medium is not None and sensor_medium.ptr == plan.grid.medium.ptr)
@@ -1284,11 +1307,16 @@ class VolumeRenderer:
         (:mod:`rcq.march.adjoint`) walks the same segments with the same
         ``sampler`` state (a clone serves the primal) and back-propagates.
         ``final``: the primal's final state of these very rays, kept by the forward render (:meth:`sample`'s
-        ``final``, where :meth:`keeps_final` says it is the primal's bits): no primal march, and no one pass.
+        ``final``, where :meth:`keeps_final` says it is the primal's bits): no primal march, and no one pass; its
+        ``intervals`` (a medium's shape's pieces of the rays, kept with the state or alone: :meth:`keeps_pieces`)
+        are marched without walking the shape again.
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
         primal = classified = None
         inputs = self.gradient_inputs(scene)  # once (it traverses the medium)
-        if final is not None and (plan is not None or not self.keeps_final(scene, inputs)
+        # the rays' pieces inside the medium's shape, kept by the render of these very rays (with its state or
+        # alone): marched by whatever march follows, without walking the shape again
+        pieces = None if final is None else final.get("intervals")
+        if final is not None and ("T" not in final or plan is not None or not self.keeps_final(scene, inputs)
                                   or (set(inputs) & set(TF_ARRAYS) and not final.get("tf_plan")
                                       and self._tf_final_plan(scene, inputs))):
             final = None  # a state of other bits than this primal's: marched again
@@ -1312,7 +1340,7 @@ class VolumeRenderer:
             else:
                 C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
                                             None if sampler is None else sampler.clone(),
-                                            plan=plan if primal is None else primal, keep=keep)
+                                            plan=plan if primal is None else primal, keep=keep, intervals=pieces)
                 colour, acc = C is not None, keep["acc"]
             # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T)
             n = max(dr.width(ray.o), dr.width(ray.d), dr.width(dL))  # an orthographic camera's d is one value
@@ -1372,7 +1400,7 @@ class VolumeRenderer:
                 samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
                 replay.by_cells(rows, packed=self.packed_cells, samples=samples)
                 plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
-            self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay)
+            self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay, intervals=pieces)
             # the classification's adjoint: written out where only the TF is asked and it is unshaded (with
             # Phong the written-out pass recomputes every voxel's gradient: measured no faster than AD's)
             if rgba is not None and replay.tf.direct is None and not (tf_inputs <= set(TF_ARRAYS)
@@ -1527,13 +1555,15 @@ class VolumeRenderer:
     explicit_fold = False
 
     def sample(self, scene, ray, active=True, sampler=None, plan=None, camera_medium=_SENSORS, alpha=False,
-               final: dict | None = None):
+               final: dict | None = None, state: bool = True):
         """``(L, aovs)`` of camera rays; ``alpha=True``: ``(L, aovs, valid)``, ``valid`` the mask Mitsuba's
         render turns into an ``rgba`` film's A (see :meth:`alpha_mask`). ``final`` (a dict): receives each
-        ray's final compositing state (``C``, ``C_err``: the compensated colour, None without one; ``T``), as
-        :meth:`backward`'s ``final`` takes it, evaluated with the image (in the same kernel)."""
+        ray's final compositing state (``C``, ``C_err``: the compensated colour, None without one; ``T``; and in a
+        shape that is not the grid's box the ray's pieces inside it, ``intervals``: :attr:`keep_intervals`), as
+        :meth:`backward`'s ``final`` takes it, evaluated with the image (in the same kernel); ``state`` False:
+        the pieces alone (:meth:`keeps_pieces`, where :meth:`keeps_final` says no)."""
         keep = {} if (self.options.opacity_aov or final is not None) else None
-        if final is not None and plan is None:
+        if final is not None and state and plan is None:
             with dr.resume_grad():  # (mi.render suspends gradients while integrators run)
                 tf_asked = any(dr.grad_enabled(self.gradient_arrays[k]) for k in TF_ARRAYS
                                if k in self.gradient_arrays)
@@ -1544,10 +1574,16 @@ class VolumeRenderer:
                 final["tf_plan"] = True  # (backward takes a TF gradient's state only from it)
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
                                         keep=keep)
-        if final is not None:
+        if final is not None and state:
             acc = keep["acc"]
             final.update(C=getattr(acc, "C", None), C_err=getattr(acc, "C_err", None), T=T)
             dr.schedule([final[k] for k in ("C", "C_err", "T") if final[k] is not None])
+        if final is not None:
+            if self.keep_intervals and keep.get("intervals") is not None:
+                # the rays' pieces inside the medium's shape (8 bytes a piece and ray), outputs of the same
+                # kernel: the backward's replay marches them without walking the shape again
+                final["intervals"] = keep["intervals"]
+                dr.schedule(final["intervals"])
         back_to_front = self.options.compositing == "back_to_front"
         if self.count_samples:
             self.last_steps = steps

@@ -178,7 +178,7 @@ def test_the_kept_state_is_what_the_replay_needs_and_goes_with_the_backward(monk
         img = mi.render(scene, params, seed=SEED)
         op = ops[-1]
         _, _, state = op._rcq_final
-        kept = [v for v in state.values() if v is not None]
+        kept = [v for k, v in state.items() if v is not None and k != "intervals"]  # (review87's pieces aside)
         assert sum(dr.width(v) * (3 if isinstance(v, mi.Color3f) else 1) for v in kept) == floats * W * H * 2
         integ, R = scene.integrator(), scene.integrator().renderer
         with dr.suspend_grad():

@@ -228,9 +228,10 @@ def test_kept_final_states_stay_under_their_cap():
         grad = np.array(dr.grad(params["cube.interior_medium.sigma_t.data"]), dtype=np.float64)
         return n[0], grad
 
-    # 10 x 8 pixels: 2 spp on sensor 0, 3 on sensor 1: 160 and 240 rays, 28 bytes each (4480 and 6720 bytes)
+    # 10 x 8 pixels: 2 spp on sensor 0, 3 on sensor 1: 160 and 240 rays, 36 bytes each (5760 and 8640 bytes:
+    # 28, and since review87 8 more for each ray's piece inside the cube, which is not the grid's box here)
     marches_all, grad_all = two_views(1 << 30)
-    marches_one, grad_one = two_views(5000)  # room for the first image's state alone
+    marches_one, grad_one = two_views(6000)  # room for the first image's state alone
     marches_none, grad_none = two_views(0)
     assert (marches_all, marches_one, marches_none) == (4, 5, 6)
     np.testing.assert_allclose(grad_one, grad_all, rtol=0, atol=1e-6 * np.abs(grad_all).max())

@@ -1,0 +1,194 @@
+"""What a reverse-mode gradient costs against a forward render on media the project did not shape as boxes.
+
+Issue 17's goal 3 (a reverse-mode gradient costs at most 3 forward renders of the same image) on a
+heterogeneous medium held by a shape that is not its grid's box, so that the march follows the ray's
+intersections with the shape (``rcq.march.extent``) rather than the box test:
+
+* ``sphere``: a ``sphere`` (radius 1) whose interior is an absorbing medium (physical mode, albedo 0),
+  its 64^3 ``gridvolume`` (``scenes/generate.py``'s ``absorb`` blobs) on [-0.8, 0.8]^3 rotated 30
+  degrees about y and 20 about x (``to_world`` on the volume), under a constant sky;
+* ``cube``: the same grid in a ``cube`` shape stretched (1.1, 0.9, 1.0) and rotated 25 degrees about z
+  (not the grid's box: a mesh walked by ray tracing, 12 triangles);
+* ``box``: the same grid in a ``cube`` on its own box (the box test: no ray tracing), the reference.
+
+Perspective camera, ``--res`` squared, 1 spp; the gradient of the grid's data (``mi.traverse(scene)``'s
+``...sigma_t.data``) through ``mi.render(scene, params)`` and ``dr.backward`` of the image's mean squared
+error (``common.gradient_timers``). For each case, in one process: the forward render (under
+``dr.suspend_grad``), the gradient, the gradient with ``VolumeRenderer.keep_intervals`` off (the shape walked
+again in the replay, as before review87; where the renderer has the switch) and the gradient with
+``integrator.primal_rays = False`` (Mitsuba's way: its primal marched again, other rays), alternated
+``--repeats`` times after a warm-up; medians and ratios to the forward render.
+``--kernels``: also print the kernel history of one gradient (each kernel's time and size).
+
+    python benchmarks/grad_cost_shaped.py [--res 256] [--repeats 7] [--json results-grad-cost-shaped.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+from common import add_variant, gradient_timers, save_rows
+
+CASES = ("sphere", "cube", "box")
+
+
+def scene_dict(shape: str, res: int, n: int = 64) -> dict:
+    """The scene of case ``shape`` (see the module's docstring) as a dict for ``mi.load_dict``."""
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq.scenes.generate as gen
+
+    T = mi.ScalarTransform4f
+    data = gen.absorb((n, n, n)).astype(np.float32)
+    if shape == "box":
+        grid_to_world = T().translate([-1, -1, -1]).scale(2)
+        shape_to_world = T()
+    else:
+        grid_to_world = (T().rotate([1, 0, 0], 20).rotate([0, 1, 0], 30).translate([-0.8, -0.8, -0.8])
+                         .scale(1.6))
+        shape_to_world = T() if shape == "sphere" else T().rotate([0, 0, 1], 25).scale([1.1, 0.9, 1.0])
+    return {
+        "type": "scene",
+        "integrator": {"type": "raycast", "id": "integrator"},
+        "sensor": {
+            "type": "perspective", "fov": 40,
+            "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+            "sampler": {"type": "independent", "sample_count": 1},
+        },
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": [1.0, 0.8, 0.6]}},
+        "medium_shape": {
+            "type": "sphere" if shape == "sphere" else "cube",
+            "to_world": shape_to_world,
+            "bsdf": {"type": "null"},
+            "interior": {
+                "type": "heterogeneous", "albedo": 0.0, "scale": 6.0,
+                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]), "accel": False,
+                            "to_world": grid_to_world},
+            },
+        },
+    }
+
+
+def data_key(scene) -> str:
+    import mitsuba as mi
+
+    return next(k for k in mi.traverse(scene).keys() if k.endswith("sigma_t.data"))
+
+
+def measure(shape: str, res: int, repeats: int) -> dict:
+    """Forward, gradient, the gradient with ``VolumeRenderer.keep_intervals`` off (where the renderer has it:
+    the shape walked again in the replay, as before review87) and with ``primal_rays`` off, alternated
+    ``repeats`` times."""
+    import mitsuba as mi
+    import numpy as np
+
+    scene = mi.load_dict(scene_dict(shape, res))
+    integ = scene.integrator()
+    R = integ.renderer
+    forward, grad = gradient_timers(scene, [data_key(scene)])
+    switch = hasattr(R, "keep_intervals")
+
+    def gradient(arrays=False):
+        integ.primal_rays = True
+        return grad(arrays=arrays)
+
+    def gradient_walked(arrays=False):
+        R.keep_intervals = False
+        try:
+            return gradient(arrays)
+        finally:
+            R.keep_intervals = True
+
+    def gradient_again():
+        integ.primal_rays = False
+        try:
+            return grad(arrays=False)
+        finally:
+            integ.primal_rays = True
+
+    forward()
+    g = gradient(arrays=True)[0]  # warm-up of each; the gradients with the shape walked again compared
+    diff = None
+    if switch:
+        g_walked = gradient_walked(arrays=True)[0]
+        diff = float(np.abs(g - g_walked).max() / max(np.abs(g_walked).max(), 1e-30))
+    gradient_again()
+    fns = [("forward", forward), ("gradient", gradient)]
+    if switch:
+        fns.append(("gradient_walked", gradient_walked))
+    fns.append(("gradient_again", gradient_again))
+    times = {name: [] for name, _ in fns}
+    for _ in range(repeats):
+        for name, fn in fns:
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    out = {"case": shape, "forward_s": med["forward"]}
+    for name in times:
+        if name != "forward":
+            out[f"{name}_s"], out[f"ratio_{name}"] = med[name], med[name] / med["forward"]
+    out.update(max_rel_diff_walked=diff, grad_abs_sum=float(np.abs(g).sum()), all=times)
+    return out
+
+
+def kernels(shape: str, res: int) -> list:
+    """The kernel history of a forward render and of one gradient (after a warm-up): (phase, ms, size)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    scene = mi.load_dict(scene_dict(shape, res))
+    forward, grad = gradient_timers(scene, [data_key(scene)])
+    forward()
+    grad()
+    out = []
+    for phase, fn in (("forward", forward), ("gradient", grad)):
+        dr.kernel_history_clear() if hasattr(dr, "kernel_history_clear") else dr.kernel_history()
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        fn()
+        hist = dr.kernel_history()
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        for h in hist:
+            if h.get("type") == dr.KernelType.JIT or "execution_time" in h:
+                out.append((phase, float(h.get("execution_time", 0.0)), int(h.get("size", 0)),
+                            int(h.get("operation_count", 0)), str(h.get("type"))))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
+    ap.add_argument("--kernels", action="store_true", help="print the kernel history of one gradient per case")
+    ap.add_argument("--json", default="results-grad-cost-shaped.json")
+    add_variant(ap)
+    args = ap.parse_args(argv)
+
+    import rcq
+
+    rcq.set_variant(args.variant)
+    rows = []
+    for shape in args.cases:
+        if args.kernels:
+            for phase, ms, size, ops, kind in kernels(shape, args.res):
+                print(f"  {shape:6s} {phase:8s} {ms:8.2f} ms  size {size:8d}  ops {ops:6d}  {kind}", flush=True)
+        r = measure(shape, args.res, args.repeats)
+        rows.append(r)
+        walked = ""
+        if "gradient_walked_s" in r:
+            walked = (f"; shape walked again {r['gradient_walked_s'] * 1e3:.1f} ms: {r['ratio_gradient_walked']:.2f}x "
+                      f"(gradients differ by {r['max_rel_diff_walked']:.1e} of the largest)")
+        print(f"{shape:6s} forward {r['forward_s'] * 1e3:.1f} ms, gradient {r['gradient_s'] * 1e3:.1f} ms: "
+              f"{r['ratio_gradient']:.2f}x{walked}; primal marched again (primal_rays off) "
+              f"{r['gradient_again_s'] * 1e3:.1f} ms: {r['ratio_gradient_again']:.2f}x", flush=True)
+    save_rows(args.json, args, rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
