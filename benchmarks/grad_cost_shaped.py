@@ -17,8 +17,11 @@ error (``common.gradient_timers``). For each case, in one process: the forward r
 ``dr.suspend_grad``), the gradient, the gradient with ``VolumeRenderer.keep_intervals`` off (the shape walked
 again in the replay, as before review87; where the renderer has the switch) and the gradient with
 ``integrator.primal_rays = False`` (Mitsuba's way: its primal marched again, other rays), alternated
-``--repeats`` times after a warm-up; medians and ratios to the forward render.
-``--kernels``: also print the kernel history of one gradient (each kernel's time and size).
+``--repeats`` times after a warm-up; medians and ratios to the forward render, of the wall-clock time and of
+the process's CPU time (its threads' together: less moved by other jobs on a shared machine).
+``--kernels``: also print the kernel history of one gradient (each kernel's time and size). ``--tf``: TF mode
+(a linear TF, post-classified) and the gradient of its colours and opacities (one pass: no final state is
+kept, since review87 the pieces inside the shape alone).
 
     python benchmarks/grad_cost_shaped.py [--res 256] [--repeats 7] [--json results-grad-cost-shaped.json]
 """
@@ -34,8 +37,13 @@ from common import add_variant, gradient_timers, save_rows
 CASES = ("sphere", "cube", "box")
 
 
-def scene_dict(shape: str, res: int, n: int = 64) -> dict:
-    """The scene of case ``shape`` (see the module's docstring) as a dict for ``mi.load_dict``."""
+#: ``--tf``: a linear TF over the blobs' values (0 to 1), whose colours and opacities are differentiated
+TF_POINTS = "0 0.1 0.2 0.9 0; 0.05 0.9 0.4 0.1 0.3; 0.3 0.3 0.8 0.5 0.6; 1 0.95 0.9 0.2 0.9"
+
+
+def scene_dict(shape: str, res: int, n: int = 64, tf: bool = False) -> dict:
+    """The scene of case ``shape`` (see the module's docstring) as a dict for ``mi.load_dict``; ``tf``: TF mode
+    (post-classified, :data:`TF_POINTS`) instead of physical absorption."""
     import mitsuba as mi
     import numpy as np
 
@@ -52,7 +60,8 @@ def scene_dict(shape: str, res: int, n: int = 64) -> dict:
         shape_to_world = T() if shape == "sphere" else T().rotate([0, 0, 1], 25).scale([1.1, 0.9, 1.0])
     return {
         "type": "scene",
-        "integrator": {"type": "raycast", "id": "integrator"},
+        "integrator": {"type": "raycast", "id": "integrator",
+                       **({"tf": "linear", "tf_points": TF_POINTS} if tf else {})},
         "sensor": {
             "type": "perspective", "fov": 40,
             "to_world": T().look_at(origin=[0.9, 1.1, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
@@ -65,7 +74,7 @@ def scene_dict(shape: str, res: int, n: int = 64) -> dict:
             "to_world": shape_to_world,
             "bsdf": {"type": "null"},
             "interior": {
-                "type": "heterogeneous", "albedo": 0.0, "scale": 6.0,
+                "type": "heterogeneous", "albedo": 0.0, "scale": 1.0 if tf else 6.0,
                 "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]), "accel": False,
                             "to_world": grid_to_world},
             },
@@ -79,17 +88,22 @@ def data_key(scene) -> str:
     return next(k for k in mi.traverse(scene).keys() if k.endswith("sigma_t.data"))
 
 
-def measure(shape: str, res: int, repeats: int) -> dict:
+def keys_of(scene, tf: bool) -> list:
+    """The parameters differentiated: the grid's data (physical mode), or the TF's colours and opacities."""
+    return ["integrator.tf_points_color", "integrator.tf_points_alpha"] if tf else [data_key(scene)]
+
+
+def measure(shape: str, res: int, repeats: int, tf: bool = False) -> dict:
     """Forward, gradient, the gradient with ``VolumeRenderer.keep_intervals`` off (where the renderer has it:
     the shape walked again in the replay, as before review87) and with ``primal_rays`` off, alternated
     ``repeats`` times."""
     import mitsuba as mi
     import numpy as np
 
-    scene = mi.load_dict(scene_dict(shape, res))
+    scene = mi.load_dict(scene_dict(shape, res, tf=tf))
     integ = scene.integrator()
     R = integ.renderer
-    forward, grad = gradient_timers(scene, [data_key(scene)])
+    forward, grad = gradient_timers(scene, keys_of(scene, tf))
     switch = hasattr(R, "keep_intervals")
 
     def gradient(arrays=False):
@@ -111,38 +125,42 @@ def measure(shape: str, res: int, repeats: int) -> dict:
             integ.primal_rays = True
 
     forward()
-    g = gradient(arrays=True)[0]  # warm-up of each; the gradients with the shape walked again compared
+    g = gradient(arrays=True)  # warm-up of each; the gradients with the shape walked again compared
     diff = None
     if switch:
-        g_walked = gradient_walked(arrays=True)[0]
-        diff = float(np.abs(g - g_walked).max() / max(np.abs(g_walked).max(), 1e-30))
+        g_walked = gradient_walked(arrays=True)
+        diff = max(float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-30)) for a, b in zip(g, g_walked, strict=True))
     gradient_again()
     fns = [("forward", forward), ("gradient", gradient)]
     if switch:
         fns.append(("gradient_walked", gradient_walked))
     fns.append(("gradient_again", gradient_again))
     times = {name: [] for name, _ in fns}
-    for _ in range(repeats):
-        for name, fn in fns:
-            t0 = time.perf_counter()
+    cpu = {name: [] for name, _ in fns}
+    for i in range(repeats):
+        for name, fn in fns[i % len(fns):] + fns[:i % len(fns)]:  # (each first in turn: no order's bias)
+            c0, t0 = time.process_time(), time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
     med = {k: statistics.median(v) for k, v in times.items()}
-    out = {"case": shape, "forward_s": med["forward"]}
+    mcpu = {k: statistics.median(v) for k, v in cpu.items()}
+    out = {"case": shape + (" tf" if tf else ""), "forward_s": med["forward"], "forward_cpu_s": mcpu["forward"]}
     for name in times:
         if name != "forward":
             out[f"{name}_s"], out[f"ratio_{name}"] = med[name], med[name] / med["forward"]
-    out.update(max_rel_diff_walked=diff, grad_abs_sum=float(np.abs(g).sum()), all=times)
+            out[f"{name}_cpu_s"], out[f"cpu_ratio_{name}"] = mcpu[name], mcpu[name] / mcpu["forward"]
+    out.update(max_rel_diff_walked=diff, grad_abs_sum=[float(np.abs(x).sum()) for x in g], all=times, all_cpu=cpu)
     return out
 
 
-def kernels(shape: str, res: int) -> list:
+def kernels(shape: str, res: int, tf: bool = False) -> list:
     """The kernel history of a forward render and of one gradient (after a warm-up): (phase, ms, size)."""
     import drjit as dr
     import mitsuba as mi
 
-    scene = mi.load_dict(scene_dict(shape, res))
-    forward, grad = gradient_timers(scene, [data_key(scene)])
+    scene = mi.load_dict(scene_dict(shape, res, tf=tf))
+    forward, grad = gradient_timers(scene, keys_of(scene, tf))
     forward()
     grad()
     out = []
@@ -165,6 +183,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
     ap.add_argument("--kernels", action="store_true", help="print the kernel history of one gradient per case")
+    ap.add_argument("--tf", action="store_true", help="TF mode: the gradient of the TF's colours and opacities")
     ap.add_argument("--json", default="results-grad-cost-shaped.json")
     add_variant(ap)
     args = ap.parse_args(argv)
@@ -175,17 +194,20 @@ def main(argv=None) -> int:
     rows = []
     for shape in args.cases:
         if args.kernels:
-            for phase, ms, size, ops, kind in kernels(shape, args.res):
+            for phase, ms, size, ops, kind in kernels(shape, args.res, args.tf):
                 print(f"  {shape:6s} {phase:8s} {ms:8.2f} ms  size {size:8d}  ops {ops:6d}  {kind}", flush=True)
-        r = measure(shape, args.res, args.repeats)
+        r = measure(shape, args.res, args.repeats, args.tf)
         rows.append(r)
         walked = ""
         if "gradient_walked_s" in r:
             walked = (f"; shape walked again {r['gradient_walked_s'] * 1e3:.1f} ms: {r['ratio_gradient_walked']:.2f}x "
                       f"(gradients differ by {r['max_rel_diff_walked']:.1e} of the largest)")
-        print(f"{shape:6s} forward {r['forward_s'] * 1e3:.1f} ms, gradient {r['gradient_s'] * 1e3:.1f} ms: "
+        print(f"{r['case']:6s} forward {r['forward_s'] * 1e3:.1f} ms, gradient {r['gradient_s'] * 1e3:.1f} ms: "
               f"{r['ratio_gradient']:.2f}x{walked}; primal marched again (primal_rays off) "
               f"{r['gradient_again_s'] * 1e3:.1f} ms: {r['ratio_gradient_again']:.2f}x", flush=True)
+        cpu = "".join(f", {n} {r[f'cpu_ratio_{n}']:.2f}x" for n in ("gradient", "gradient_walked", "gradient_again")
+                      if f"cpu_ratio_{n}" in r)
+        print(f"{'':6s} CPU time (the process's threads): forward {r['forward_cpu_s'] * 1e3:.1f} ms{cpu}", flush=True)
     save_rows(args.json, args, rows)
     return 0
 
