@@ -17,9 +17,11 @@ error (``common.gradient_timers``). For each case, in one process: the forward r
 ``dr.suspend_grad``), the gradient, the gradient with ``VolumeRenderer.keep_intervals`` off (the shape walked
 again in the replay, as before review87; where the renderer has the switch) and the gradient with
 ``integrator.primal_rays = False`` (Mitsuba's way: its primal marched again, other rays), alternated
-``--repeats`` times after a warm-up; medians and ratios to the forward render, of the wall-clock time and of
-the process's CPU time (its threads' together: less moved by other jobs on a shared machine).
-``--kernels``: also print the kernel history of one gradient (each kernel's time and size). ``--tf``: TF mode
+``--repeats`` times after a warm-up (each first in turn); medians and ratios to the forward render, of the
+wall-clock time and of the process's CPU time (its threads' together), and the median of each repeat's own
+ratio (its gradient over the forward render timed beside it: the least moved by a shared machine's drift).
+``--kernels``: instead, Dr.Jit's kernel history of the forward render and the gradients (the kernels of 0.5 ms
+or more, medians over ``--repeats`` alternated runs; no timings saved). ``--tf``: TF mode
 (a linear TF, post-classified) and the gradient of its colours and opacities (one pass: no final state is
 kept, since review87 the pieces inside the shape alone).
 
@@ -150,30 +152,54 @@ def measure(shape: str, res: int, repeats: int, tf: bool = False) -> dict:
         if name != "forward":
             out[f"{name}_s"], out[f"ratio_{name}"] = med[name], med[name] / med["forward"]
             out[f"{name}_cpu_s"], out[f"cpu_ratio_{name}"] = mcpu[name], mcpu[name] / mcpu["forward"]
+            # each gradient over the forward render timed beside it (the machine's speed drifts on a shared host)
+            out[f"paired_ratio_{name}"] = statistics.median(g / f for g, f in zip(times[name], times["forward"],
+                                                                                  strict=True))
     out.update(max_rel_diff_walked=diff, grad_abs_sum=[float(np.abs(x).sum()) for x in g], all=times, all_cpu=cpu)
     return out
 
 
-def kernels(shape: str, res: int, tf: bool = False) -> list:
-    """The kernel history of a forward render and of one gradient (after a warm-up): (phase, ms, size)."""
+def kernels(shape: str, res: int, tf: bool = False, repeats: int = 9) -> list:
+    """Dr.Jit's kernel history of a forward render and of a gradient (and, where the renderer has the switch,
+    of the gradient with ``keep_intervals`` off: the shape walked again), alternated ``repeats`` times after a
+    warm-up (each first in turn): per variant ``(name, wall ms, kernels, ms in kernels, [(ms, kind, size, ops),
+    ...] of the kernels of 0.5 ms or more)``, medians per kernel (the same sequence every repeat)."""
     import drjit as dr
     import mitsuba as mi
 
     scene = mi.load_dict(scene_dict(shape, res, tf=tf))
+    R = scene.integrator().renderer
     forward, grad = gradient_timers(scene, keys_of(scene, tf))
+    switch = hasattr(R, "keep_intervals")
+    names = ["forward", "gradient"] + (["gradient_walked"] if switch else [])
     forward()
-    grad()
+    for name in names[1:]:  # warm-up
+        if switch:
+            R.keep_intervals = name == "gradient"
+        grad()
+    hist, wall = {n: [] for n in names}, {n: [] for n in names}
+    for i in range(repeats):
+        for name in names[i % len(names):] + names[:i % len(names)]:
+            if switch:
+                R.keep_intervals = name != "gradient_walked"
+            dr.kernel_history_clear()
+            dr.set_flag(dr.JitFlag.KernelHistory, True)
+            t0 = time.perf_counter()
+            (forward if name == "forward" else grad)()
+            wall[name].append(time.perf_counter() - t0)
+            h = dr.kernel_history()
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+            hist[name].append([(float(k.get("execution_time", 0.0)), str(k["type"]).split(".")[-1],
+                                int(k.get("size", 0)), int(k.get("operation_count", 0))) for k in h])
+    if switch:
+        R.keep_intervals = True
     out = []
-    for phase, fn in (("forward", forward), ("gradient", grad)):
-        dr.kernel_history_clear() if hasattr(dr, "kernel_history_clear") else dr.kernel_history()
-        dr.set_flag(dr.JitFlag.KernelHistory, True)
-        fn()
-        hist = dr.kernel_history()
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-        for h in hist:
-            if h.get("type") == dr.KernelType.JIT or "execution_time" in h:
-                out.append((phase, float(h.get("execution_time", 0.0)), int(h.get("size", 0)),
-                            int(h.get("operation_count", 0)), str(h.get("type"))))
+    for name in names:
+        rows = hist[name]
+        n = min(len(r) for r in rows)
+        med = [(statistics.median(r[i][0] for r in rows), *rows[0][i][1:]) for i in range(n)]
+        out.append((name, statistics.median(wall[name]) * 1e3, n,
+                    statistics.median(sum(k[0] for k in r) for r in rows), [k for k in med if k[0] >= 0.5]))
     return out
 
 
@@ -182,7 +208,7 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
-    ap.add_argument("--kernels", action="store_true", help="print the kernel history of one gradient per case")
+    ap.add_argument("--kernels", action="store_true", help="print the kernel history of the forward and the gradients")
     ap.add_argument("--tf", action="store_true", help="TF mode: the gradient of the TF's colours and opacities")
     ap.add_argument("--json", default="results-grad-cost-shaped.json")
     add_variant(ap)
@@ -194,8 +220,10 @@ def main(argv=None) -> int:
     rows = []
     for shape in args.cases:
         if args.kernels:
-            for phase, ms, size, ops, kind in kernels(shape, args.res, args.tf):
-                print(f"  {shape:6s} {phase:8s} {ms:8.2f} ms  size {size:8d}  ops {ops:6d}  {kind}", flush=True)
+            for name, wall, n, total, big in kernels(shape, args.res, args.tf, args.repeats):
+                print(f"  {shape} {name}: wall {wall:.1f} ms, {n} kernels, {total:.1f} ms in kernels; "
+                      + "; ".join(f"{ms:.1f} ms ({kind} {size}, {ops} ops)" for ms, kind, size, ops in big), flush=True)
+            continue
         r = measure(shape, args.res, args.repeats, args.tf)
         rows.append(r)
         walked = ""
@@ -205,9 +233,11 @@ def main(argv=None) -> int:
         print(f"{r['case']:6s} forward {r['forward_s'] * 1e3:.1f} ms, gradient {r['gradient_s'] * 1e3:.1f} ms: "
               f"{r['ratio_gradient']:.2f}x{walked}; primal marched again (primal_rays off) "
               f"{r['gradient_again_s'] * 1e3:.1f} ms: {r['ratio_gradient_again']:.2f}x", flush=True)
-        cpu = "".join(f", {n} {r[f'cpu_ratio_{n}']:.2f}x" for n in ("gradient", "gradient_walked", "gradient_again")
-                      if f"cpu_ratio_{n}" in r)
-        print(f"{'':6s} CPU time (the process's threads): forward {r['forward_cpu_s'] * 1e3:.1f} ms{cpu}", flush=True)
+        names = [n for n in ("gradient", "gradient_walked", "gradient_again") if f"cpu_ratio_{n}" in r]
+        cpu = "".join(f", {n} {r[f'cpu_ratio_{n}']:.2f}x" for n in names)
+        paired = ", ".join(f"{n} {r[f'paired_ratio_{n}']:.2f}x" for n in names)
+        print(f"{'':6s} CPU time (the process's threads): forward {r['forward_cpu_s'] * 1e3:.1f} ms{cpu}; "
+              f"paired (median of each repeat's ratio): {paired}", flush=True)
     save_rows(args.json, args, rows)
     return 0
 
