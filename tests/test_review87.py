@@ -254,25 +254,31 @@ def _new_data(params):
     params.update()
 
 
-CHANGES = [("the sphere moved and shrunk", _move_shape), ("the sensor moved", _move_sensor),
-           ("new data", _new_data)]
+def _shrink_mesh(params):
+    key = "medium_shape.vertex_positions"
+    params[key] = mi.Float(np.asarray(params[key]) * 0.85)  # the cube mesh's vertices moved in
+    params.update()
 
 
-@pytest.mark.parametrize("name,change", CHANGES, ids=[c[0] for c in CHANGES])
+CHANGES = [("the sphere moved and shrunk", "sphere", _move_shape), ("the sensor moved", "sphere", _move_sensor),
+           ("new data", "sphere", _new_data), ("the cube mesh's vertices moved", "cube", _shrink_mesh)]
+
+
+@pytest.mark.parametrize("name,kind,change", CHANGES, ids=[c[0] for c in CHANGES])
 def test_a_change_between_the_render_and_the_backward_walks_the_shape_again(one_thread, monkeypatch, tmp_path,
-                                                                             name, change):
+                                                                             name, kind, change):
     """``img = mi.render(scene, params, seed=7)``, then the sphere's ``to_world`` (through params, the grid left
-    where it was), the sensor or the data changed, then ``dr.backward``: the kept pieces (of the old sphere, of
-    the old rays) are not used, the backward walks the shape again for its primal and its replay (3 walks in
-    all, as before), and the gradient is that of the
-    code that walks it at the new state (render_backward at seed 7 after the same change), bit for bit. With
-    the key's shape transforms and boxes taken out, the stale pieces of the sphere moved were replayed (1 walk)
-    and the gradient was 0.67 of its largest entry off (measured)."""
-    scene = _scene("sphere", tmp_path)
+    where it was), the sensor, the data or the cube mesh's ``vertex_positions`` changed, then ``dr.backward``:
+    the kept pieces (of the old shape, of the old rays) are not used, the backward walks the shape again for its
+    primal and its replay (3 walks in all, as before), and the gradient is that of the code that walks it at
+    the new state (render_backward at seed 7 after the same change), bit for bit. With the key's shape
+    transforms and boxes taken out, the stale pieces of the sphere moved were replayed (1 walk) and the
+    gradient was 0.67 of its largest entry off (measured; the mesh's vertices moved: 0.90)."""
+    scene = _scene(kind, tmp_path)
     n = _walks(monkeypatch)
     got = _through_mi_render(scene, ["data"], change)
     assert n[0] == 3
-    want = _direct(_scene("sphere", tmp_path), ["data"], change)
+    want = _direct(_scene(kind, tmp_path), ["data"], change)
     assert max(float(np.abs(x).max()) for x in want) > 1e-3
     assert _equal(got, want), _rel(got, want)
 
