@@ -49,6 +49,8 @@ from rcq.march.adjoint_tf import (
 from rcq.march.extent import (
     camera_outside_medium_message,
     escapes_to_zero,
+    far_clip_in_medium,
+    far_clip_in_medium_message,
     first_segment_maxt,
     media_pieces,
     medium_intervals,
@@ -500,17 +502,21 @@ class _Final:
 
 
 def _camera_pose(sensor):
-    """What places a sensor's rays' origins (:func:`~rcq.march.extent.sensor_ray_origins`): its world transform
-    and near clip (0.4 ms); None where the sensor has neither."""
+    """What places a sensor's rays' origins (:func:`~rcq.march.extent.sensor_ray_origins`) and ends them
+    (:func:`~rcq.march.extent.far_clip_in_medium`): its world transform, near and far clip (0.4 ms); None where
+    the sensor has neither."""
     try:
         matrix = np.array(sensor.world_transform().matrix, dtype=np.float64).tobytes()
     except Exception:  # noqa: BLE001 - a sensor plugin without a world transform
         return None
-    near = getattr(sensor, "near_clip", None)
-    try:
-        return matrix, float(near()) if callable(near) else None
-    except Exception:  # noqa: BLE001
-        return matrix, None
+    clips = []
+    for name in ("near_clip", "far_clip"):
+        clip = getattr(sensor, name, None)
+        try:
+            clips.append(float(clip()) if callable(clip) else None)
+        except Exception:  # noqa: BLE001
+            clips.append(None)
+    return (matrix, *clips)
 
 
 class VolumeRenderer:
@@ -1258,6 +1264,11 @@ class VolumeRenderer:
                         "it within its shapes' box only; remove the sensor's medium if the camera is not in it",
                         stacklevel=5)
                     return
+        cut = far_clip_in_medium(scene, sensor) if sensor_medium is not None else None
+        if cut is not None and sensor.get_medium().ptr == sensor_medium.ptr:
+            # the camera in its medium, a far_clip short of the shape: volpath ends those rays there, black
+            warnings.warn("raycast: " + far_clip_in_medium_message(sensor, cut), stacklevel=5)
+            return
         if sensor_medium is not None and escapes_to_zero(sensor_medium):
             # a heterogeneous one (the camera outside its shapes): the rays that miss them end in the medium
             for g in self._grids:

@@ -65,6 +65,7 @@ from rcq.analysis.stats import agreement
 from rcq.errors import OptionError
 from rcq.io import images as io
 from rcq.io.scene import load_scene_with, render
+from rcq.march.extent import far_clip_in_medium
 from rcq.volume.grid import undrawn_shapes
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
@@ -335,6 +336,10 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
     current = mi.Int32(start)
     passes = _through(scene)
     live, escaped = mi.Bool(True), mi.Bool(False)
+    # the rays a far_clip ends in the sensor's medium (a surface beyond their maxt): escaped at maxt, which
+    # volpath renders 0 where the medium has has_spectral_extinction (far_clip_in_medium), a homogeneous one too
+    clipped = (current >= 0) & ~scene.ray_test(ray) & scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time,
+                                                                              ray.wavelengths))
     for _ in range(max_hits):
         if not dr.any(live):
             break
@@ -344,12 +349,13 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
         current = dr.select(live, next_medium(table, si, ray.d, current), current)
         ray = si.spawn_ray(ray.d)
         dr.eval(ray, live, current, escaped)
-    # volpath's 0: a heterogeneous medium that tracks spectral extinction, or a homogeneous (unbounded) one
+    # volpath's 0: a heterogeneous medium that tracks spectral extinction, or a homogeneous (unbounded) one; a
+    # ray ended by the far clip in a medium without has_spectral_extinction escapes at maxt and sees the sky
     zero = [m.is_homogeneous() or m.has_spectral_extinction() for m in media]
     biased = mi.Bool(False)
     for i, z in enumerate(zero):
         if z:
-            biased |= current == i
+            biased |= (current == i) & (~clipped | media[i].has_spectral_extinction())
     escaped &= biased
     which = np.unique(np.array(dr.select(escaped, current, -1)))
     names = [media[i].id() or f"medium {i}" for i in which if i >= 0]
@@ -527,8 +533,14 @@ def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independen
                    "pixels are left out); the speed rows render the scene's own filter")
 
 
-def escapes_line(n: int, of: int, names) -> str:
-    """What compare says of :func:`volpath_escapes`'s pixels."""
+def escapes_line(n: int, of: int, names, clip: dict | None = None, sensor=None) -> str:
+    """What compare says of :func:`volpath_escapes`'s pixels; ``clip``: the sensor's far_clip that ends rays in
+    its medium (:func:`rcq.march.extent.far_clip_in_medium`), said as their cause (with ``sensor``)."""
+    if clip is not None:
+        from rcq.march.extent import far_clip_in_medium_message
+
+        return (f"NOTE: {n} of {of} pixels left out of the agreement, volpath's 0 where raycast shows the "
+                f"environment: {far_clip_in_medium_message(sensor, clip)}")
     return (f"NOTE: {n} of {of} pixels left out of the agreement: their camera rays leave the medium "
             f"{', '.join(map(repr, names))} without reaching a surface (the sensor's medium, rays that miss its "
             "shape; or a shape's exterior medium, rays leaving that shape), which volpath 3.9.1 renders 0 (a "
@@ -747,6 +759,8 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # its warning that raycast draws media only (shapes it does not draw) is said once: each raycast and
     # rcq_exact of the rows below, and the box-filter copy of the scene, would say it again (4 times before)
     warnings.filterwarnings("ignore", message=r"(raycast|rcq_exact) draws media only: ")
+    # and its warning of a far_clip that ends rays in the sensor's medium: said in the NOTE of those pixels
+    warnings.filterwarnings("ignore", message=r"raycast: .* its far_clip \(.*\) ends camera rays inside it")
     f_ref = reference_rate(grids)  # 16, or 64 where a scattering volume is a few voxels across
     checked = {"samples_per_voxel": f_ref, "termination": 0.0, **own, **(raycast_options or {})}
     probe.renderer.options = probe.renderer.options.with_(**checked)
@@ -791,10 +805,12 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # under the scene's filter for the speed rows, which render the scene as it is
     escapes, escaped_media = volpath_escapes(agree_scene)
     escapes_own = escapes if agree_scene is scene else volpath_escapes(scene)[0]
+    clip_sensor = agree_scene.sensors()[0]
+    clip = far_clip_in_medium(agree_scene, clip_sensor) if escapes.any() else None
     if not (mask & ~escapes).any():  # the test would pass on the background alone
         raise OptionError(
             f"compare: every pixel that sees a medium is left out of the agreement, so nothing would be tested: "
-            f"{escapes_line(int(escapes.sum()), int(escapes.size), escaped_media)[6:]}"
+            f"{escapes_line(int(escapes.sum()), int(escapes.size), escaped_media, clip, clip_sensor)[6:]}"
             + "".join(f"; shape {sh.id()!r} names medium {sh.exterior_medium().id()!r} as its exterior: volpath "
                       "carries it on past the shape, where the rays meet no further surface (remove "
                       f"<ref id=\"{sh.exterior_medium().id()}\" name=\"exterior\"/> if the medium is inside "
@@ -856,7 +872,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds
     floor = sample_bound_image(agree_scene, grids) / (B_vp * spp_vp)  # per pixel: the light's distance to its rays
     if escapes.any():  # volpath's 0 there is its own (volpath_escapes): both sides set to 0, left out of the test
-        progress(escapes_line(int(escapes.sum()), int(escapes.size), escaped_media))
+        progress(escapes_line(int(escapes.sum()), int(escapes.size), escaped_media, clip, clip_sensor))
         result["volpath_escapes"] = {"pixels": int(escapes.sum()), "media": escaped_media}
         rc_t, vp_t = rc.copy(), vp.copy()
         rc_t[:, escapes], vp_t[:, escapes] = 0.0, 0.0

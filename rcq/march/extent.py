@@ -336,6 +336,70 @@ def escapes_to_zero(medium) -> bool:
     return medium is not None and (medium.is_homogeneous() or medium.has_spectral_extinction())
 
 
+def far_clip_in_medium(scene, sensor) -> dict | None:
+    """Where ``sensor``'s ``far_clip`` ends camera rays inside the medium it names as its ``medium`` before they
+    meet a surface, with the camera inside a shape that holds that medium: ``{"far_clip", "share", "reach",
+    "shape"}`` (the share of its probe rays, the centre, four corners and a 9 x 9 grid over the film, that meet
+    no surface before their ``maxt`` and one beyond it; ``reach``, the distance from the camera to the farthest
+    corner of the shape's box, a far_clip that ends no ray in it); else None, and None where the medium has no
+    ``has_spectral_extinction`` (then volpath's ray escapes at ``maxt`` and sees the environment, as raycast's).
+
+    volpath (Mitsuba 3.9.1, ``src/integrators/volpath.cpp``) ends such a ray in the medium: its tracking escapes
+    at ``maxt`` with no surface found (``si.t`` infinite), and with ``has_spectral_extinction`` (every medium's
+    default, homogeneous too) the throughput is multiplied by ``Medium::transmittance_eval_pdf``'s transmittance
+    to that missing surface over its pdf, 0/0, taken as 0: the pixel is black. raycast cuts the medium at the
+    clip and shows the environment through the cut (measured: a unit-extinction cube, camera 1.49 from its exit
+    face, far_clip 1.0: volpath 0.0000 in every pixel, raycast 0.3714, volpath with
+    ``has_spectral_extinction=false`` 0.3701)."""
+    medium = sensor.get_medium() if sensor is not None else None
+    p = sensor_position(sensor)
+    if medium is None or p is None or not medium.has_spectral_extinction():
+        return None
+    holders = [sh for sh in scene.shapes() if sh.is_medium_transition() and sh.interior_medium() is not None
+               and sh.interior_medium().ptr == medium.ptr]
+    inside = [sh for sh in holders if point_inside_shape(scene, sh, p)]
+    if not inside:
+        return None  # the camera outside the medium's shapes: camera_outside_medium's and the escapes' warnings
+    try:
+        grid = np.linspace(0.0, 1.0, 9)
+        u = [0.5, 0.0, 1.0, 0.0, 1.0] + list(np.repeat(grid, 9))
+        v = [0.5, 0.0, 0.0, 1.0, 1.0] + list(np.tile(grid, 9))
+        ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
+        # a surface beyond maxt, none before: the clip's doing (not a ray that slips through an edge of the
+        # shape's mesh, which meets no surface at any length: the corner ray of a 60 degree view along a cube's
+        # edge, whose 0 in volpath has nothing to do with the clip)
+        beyond = mi.Ray3f(ray.o, ray.d, dr.inf, ray.time, ray.wavelengths)
+        cut = np.broadcast_to(np.array(~scene.ray_test(ray) & scene.ray_test(beyond), dtype=bool).ravel(),
+                              (len(u),))
+    except Exception:  # noqa: BLE001 - a sensor plugin that samples no rays this way: nothing to say
+        return None
+    if not cut.any():
+        return None
+    box = inside[0].bbox()
+    corners = np.array([[x, y, z] for x in (box.min.x, box.max.x) for y in (box.min.y, box.max.y)
+                        for z in (box.min.z, box.max.z)], dtype=np.float64)
+    far_clip = float(sensor.far_clip()) if hasattr(sensor, "far_clip") else float("nan")
+    return {"far_clip": far_clip, "share": float(cut.mean()), "shape": inside[0],
+            "reach": float(np.max(np.linalg.norm(corners - p, axis=1)))}
+
+
+def far_clip_in_medium_message(sensor, cut: dict) -> str:
+    """The warning for :func:`far_clip_in_medium`'s ``cut``."""
+    medium, shape = sensor.get_medium(), cut["shape"]
+    who = f"sensor {sensor.id()!r}" if sensor.id() else "the sensor"
+    mid = repr(medium.id()) if medium.id() else "(no id)"
+    box = f"shape {shape.id()!r}'s box" if shape.id() else "the box of the medium's shape"
+    return (f"{who} is in the medium {mid} and its far_clip ({cut['far_clip']:g}) ends camera rays "
+            f"inside it, before they meet a surface ({cut['share']:.0%} of the rays through the film's centre, "
+            f"corners and a 9 x 9 grid): volpath's path ends there and renders them 0 (Mitsuba 3.9.1: the "
+            "transmittance to the missing surface over its pdf, 0/0, with has_spectral_extinction, every medium's "
+            "default), while raycast cuts the medium at the clip and shows the environment through it; raise "
+            f"the sensor's far_clip to {cut['reach'] * 1.01:.3g} or more (the farthest corner of {box} from the "
+            "camera: <float name=\"far_clip\" value=\"...\"/>), "
+            "or give the medium <boolean name=\"has_spectral_extinction\" value=\"false\"/>, with which volpath "
+            "shows the environment too")
+
+
 def unenclosed_exteriors(scene, media) -> list:
     """``[(shape, medium), ...]``: the medium-transition shapes whose ``exterior`` is one of ``media`` (one
     that :func:`escapes_to_zero`) with no other shape holding that medium as its interior around them (its box's

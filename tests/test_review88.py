@@ -1,0 +1,139 @@
+"""review88: a Mitsuba user's own scenes for ``raycast`` (crop windows, border sampling, filters, sensors, the
+``moment`` and ``aov`` integrators, gridvolume options, media on scaled shapes, a camera in the medium),
+checked against Mitsuba 3.9.1's ``volpath``. Each test's docstring says what the user did, what happened
+before and what happens now."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq import cli
+
+T = mi.ScalarTransform4f
+
+
+def _inside_scene(integrator, far_clip, *, kind="grid", hse=None, fov=4.0, res=8):
+    """A unit-extinction cube [-1, 1]^3 (a grid of ones, or a homogeneous medium) under a constant sky of 1, the
+    camera inside it at z = 0.5 looking down -z (near_clip 0.01), its sensor naming the medium 'm'; ``hse``:
+    the medium's has_spectral_extinction (None: Mitsuba's default, true)."""
+    if kind == "grid":
+        med = {"type": "heterogeneous", "albedo": 0.0, "scale": 1.0,
+               "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(np.ones((4, 4, 4, 1), np.float32)),
+                           "to_world": T().translate([-1, -1, -1]).scale(2)}}
+    else:
+        med = {"type": "homogeneous", "sigma_t": 1.0, "albedo": 0.0}
+    if hse is not None:
+        med["has_spectral_extinction"] = hse
+    sensor = {"type": "perspective", "fov": fov, "near_clip": 0.01, "far_clip": far_clip,
+              "to_world": T().look_at(origin=[0, 0, 0.5], target=[0, 0, 0], up=[0, 1, 0]),
+              "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": 1}, "medium": {"type": "ref", "id": "m"}}
+    return mi.load_dict({"type": "scene", "integrator": integrator, "m": med, "sensor": sensor,
+                         "env": {"type": "constant", "radiance": 1.0},
+                         "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "m"}}})
+
+
+def _far_clip_warnings(scene) -> list[str]:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        img = np.array(mi.render(scene, spp=4, seed=1), dtype=np.float64)
+    return img, [str(w.message) for w in caught if "far_clip" in str(w.message)]
+
+
+@pytest.mark.parametrize("kind", ["grid", "homogeneous"])
+def test_a_far_clip_that_ends_rays_in_the_cameras_medium_is_said(kind):
+    """A user flies a camera through fog (its sensor names the medium) with a far_clip shorter than the fog's
+    extent: far_clip 1.0 from z = 0.5 in a unit-extinction cube whose far face is 1.49 away. volpath 3.9.1
+    renders those rays 0: its tracking escapes at maxt with no surface found, and with has_spectral_extinction
+    (every medium's default) the transmittance to that missing surface over its pdf is 0/0, taken as 0
+    (``src/integrators/volpath.cpp``). raycast cuts the medium at the clip and shows the sky through it,
+    exp(-0.99) = 0.3716 (volpath with has_spectral_extinction=false: 0.3701 at 1024 spp), with nothing said:
+    the user saw 0.37 against volpath's black. Now raycast warns, naming the far_clip, the far_clip that ends
+    no ray in the medium (2.08: the farthest corner of the cube, sqrt(1 + 1 + 1.5^2) = 2.06, x 1.01) and
+    has_spectral_extinction=false; its image is unchanged. No warning at far_clip 2.5 (volpath and raycast
+    agree: exp(-1.49) = 0.2254), nor with has_spectral_extinction=false (volpath then sees the sky too)."""
+    scene = _inside_scene({"type": "raycast", "samples_per_voxel": 8}, 1.0, kind=kind)
+    img, said = _far_clip_warnings(scene)
+    assert len(said) == 1, said
+    assert "far_clip (1)" in said[0] and "renders them 0" in said[0] and "2.08 or more" in said[0] \
+        and 'name="has_spectral_extinction" value="false"' in said[0] and "'m'" in said[0], said[0]
+    assert abs(img[..., 0].mean() - math.exp(-0.99)) < 2e-3  # raycast's image: the sky through the cut medium
+    vp = np.array(mi.render(_inside_scene({"type": "volpath", "max_depth": -1}, 1.0, kind=kind), spp=16))
+    assert np.abs(vp).max() == 0.0  # volpath's: black
+    # has_spectral_extinction=false: volpath escapes at maxt and sees the sky as raycast does (2 sigma: 0.0094)
+    vp = np.array(mi.render(_inside_scene({"type": "volpath", "max_depth": -1}, 1.0, kind=kind, hse=False),
+                            spp=64, seed=3), dtype=np.float64)[..., 0]
+    assert abs(vp.mean() - img[..., 0].mean()) < 3 * math.sqrt(0.37 * 0.63 / vp.size / 64)
+    assert not _far_clip_warnings(_inside_scene({"type": "raycast"}, 1.0, kind=kind, hse=False))[1]
+    far, said = _far_clip_warnings(_inside_scene({"type": "raycast", "samples_per_voxel": 8}, 2.5, kind=kind))
+    assert not said and abs(far[..., 0].mean() - math.exp(-1.49)) < 2e-3
+
+
+def test_a_far_clip_that_ends_rays_in_the_medium_is_said_with_their_share_and_checked_again_when_changed():
+    """The same fog seen through a 60 degree lens, far_clip 1.3 (the far face lies at depth 1.5): raycast's
+    warning gives the share of its probe rays (the film's centre, corners and a 9 x 9 grid) that the clip ends
+    in the medium: 98 %, all but the ray through the film's corner (probed twice), which runs along the cube's
+    edge x = y and meets no surface at any length, the clip or not (volpath's 0 there is not the clip's: not
+    counted). A far_clip changed through ``params.update()`` is checked anew (the camera's pose key held its
+    near clip only): far_clip 3 (past the corner, 2.06) says nothing, 1.2 says it again. At 1.6 nothing is said:
+    every ray meets the far face first."""
+    scene = _inside_scene({"type": "raycast"}, 1.3, fov=60.0)
+    _, said = _far_clip_warnings(scene)
+    assert len(said) == 1 and "far_clip (1.3)" in said[0] and "(98% of the rays" in said[0], said
+    params = mi.traverse(scene)
+    params["sensor.far_clip"] = 3.0
+    params.update()
+    assert not _far_clip_warnings(scene)[1]
+    params["sensor.far_clip"] = 1.2
+    params.update()
+    _, said = _far_clip_warnings(scene)
+    assert len(said) == 1 and "far_clip (1.2)" in said[0], said
+    assert not _far_clip_warnings(_inside_scene({"type": "raycast"}, 1.6, fov=60.0))[1]
+
+
+def test_rcq_render_with_volpath_says_the_far_clip_too(tmp_path, capsys):
+    """``rcq render`` of the user's scene with volpath (its XML's integrator) rendered a black image with
+    nothing said; now it warns as raycast does, prefixed 'volpath:'."""
+    xml = tmp_path / "fog.xml"
+    xml.write_text("""<scene version="3.0.0">
+    <integrator type="volpath"><integer name="max_depth" value="2"/></integrator>
+    <medium type="homogeneous" id="fog"><float name="sigma_t" value="1"/><float name="albedo" value="0"/></medium>
+    <sensor type="perspective">
+        <float name="fov" value="30"/><float name="far_clip" value="1"/><ref id="fog" name="medium"/>
+        <transform name="to_world"><lookat origin="0, 0, 0.5" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="4"/><integer name="height" value="4"/></film>
+    </sensor>
+    <emitter type="constant"/>
+    <shape type="cube"><bsdf type="null"/><ref id="fog" name="interior"/></shape>
+</scene>""", encoding="utf-8")
+    assert cli.main(["render", str(xml), "--spp", "4", "-o", str(tmp_path / "fog.exr")]) == 0
+    err = capsys.readouterr().err
+    assert "rcq: warning: volpath: the sensor is in the medium 'fog' and its far_clip (1) ends camera rays" in err, err
+
+
+@pytest.mark.parametrize("hse", [True, False])
+def test_compare_names_the_far_clip_and_keeps_what_volpath_renders_alike(hse):
+    """``rcq compare`` of such a scene left the clipped pixels out with a NOTE blaming a sensor's medium the
+    camera is outside of, whose remedy (remove the sensor's medium) was wrong: the camera is in the fog. Now
+    the NOTE (and the refusal where every pixel is left out) names the far_clip and its remedies. A homogeneous
+    medium with has_spectral_extinction=false was left out too, although volpath escapes at maxt there and
+    agrees with raycast (0.3701 against 0.3716): its pixels are kept now (every pixel before)."""
+    from rcq.analysis.compare import escapes_line, volpath_escapes
+    from rcq.march.extent import far_clip_in_medium
+
+    scene = _inside_scene({"type": "raycast"}, 1.0, kind="homogeneous", hse=hse)
+    pixels, media = volpath_escapes(scene)
+    clip = far_clip_in_medium(scene, scene.sensors()[0])
+    if hse:
+        assert pixels.all() and media == ["m"] and clip is not None
+        line = escapes_line(int(pixels.sum()), int(pixels.size), media, clip, scene.sensors()[0])
+        assert line.startswith("NOTE: 64 of 64 pixels") and "far_clip (1)" in line and "2.08 or more" in line
+    else:
+        assert not pixels.any() and clip is None
+    far = _inside_scene({"type": "raycast"}, 2.5, kind="homogeneous", hse=hse)
+    assert not volpath_escapes(far)[0].any() and far_clip_in_medium(far, far.sensors()[0]) is None
