@@ -137,3 +137,49 @@ def test_compare_names_the_far_clip_and_keeps_what_volpath_renders_alike(hse):
         assert not pixels.any() and clip is None
     far = _inside_scene({"type": "raycast"}, 2.5, kind="homogeneous", hse=hse)
     assert not volpath_escapes(far)[0].any() and far_clip_in_medium(far, far.sensors()[0]) is None
+
+
+def _blob(n=8):
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1)
+    return np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.08).astype(np.float32)
+
+
+def _blob_scene(integrator, max_value=None, scale=2.0):
+    grid = {"type": "gridvolume", "data": mi.TensorXf(_blob()[..., None]),
+            "to_world": T().translate([-1, -1, -1]).scale(2)}
+    if max_value is not None:
+        grid["max_value"] = max_value
+    return mi.load_dict({
+        "type": "scene", "integrator": integrator,
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 1}},
+        "env": {"type": "constant", "radiance": 1.0},
+        "vol": {"type": "cube", "bsdf": {"type": "null"},
+                "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": scale, "sigma_t": grid}}})
+
+
+def _majorant_warnings(scene) -> list[str]:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mi.render(scene, spp=1)
+    return [str(w.message) for w in caught if "majorant" in str(w.message)]
+
+
+def test_a_gridvolume_max_value_below_its_data_is_said():
+    """A user copies a gridvolume with ``max_value`` (Mitsuba's undocumented fixed maximum, which an optimisation
+    sets to keep the majorant still) onto data whose largest value is above it: 0.3 on an 8^3 blob of largest
+    value 0.826, at scale 2. volpath's majorant is scale x max_value = 0.6, below the extinction (1.65), and its
+    delta tracking takes each tentative collision there as real: an extinction of at most 0.6 tracked, image
+    mean 0.8952 at 8 x 256 spp against raycast's 0.8844 (which renders the grid's values; the agreement test's
+    largest |t| 21.6), with nothing said. Now raycast warns, naming both values and the max_value to set
+    (0.826135 or more); none where max_value is at or above the data's largest value (5: volpath then agrees,
+    0.88426 against 0.88444), or not given."""
+    said = _majorant_warnings(_blob_scene({"type": "raycast"}, max_value=0.3))
+    top = 2.0 * float(_blob().max())
+    assert len(said) == 1 and "majorant of 0.6 " in said[0] and f"{top:.4g}" in said[0] \
+        and "max_value" in said[0] and f"{float(_blob().max()):.6g} or more" in said[0], said
+    assert not _majorant_warnings(_blob_scene({"type": "raycast"}, max_value=5.0))
+    assert not _majorant_warnings(_blob_scene({"type": "raycast"}, max_value=float(_blob().max())))
+    assert not _majorant_warnings(_blob_scene({"type": "raycast"}))
