@@ -1290,9 +1290,10 @@ class VolumeRenderer:
                         "it within its shapes' box only; remove the sensor's medium if the camera is not in it",
                         stacklevel=5)
                     return
-        cut = far_clip_in_medium(scene, sensor) if sensor_medium is not None else None
+        # the camera in its medium, a far_clip short of the shape: volpath ends those rays there, black (physical
+        # mode: a TF's image has no volpath to differ from)
+        cut = far_clip_in_medium(scene, sensor) if sensor_medium is not None and self.options.physical else None
         if cut is not None and sensor.get_medium().ptr == sensor_medium.ptr:
-            # the camera in its medium, a far_clip short of the shape: volpath ends those rays there, black
             warnings.warn("raycast: " + far_clip_in_medium_message(sensor, cut), stacklevel=5)
             return
         if sensor_medium is not None and escapes_to_zero(sensor_medium):

@@ -56,7 +56,8 @@ def test_a_far_clip_that_ends_rays_in_the_cameras_medium_is_said(kind):
     the user saw 0.37 against volpath's black. Now raycast warns, naming the far_clip, the far_clip that ends
     no ray in the medium (2.08: the farthest corner of the cube, sqrt(1 + 1 + 1.5^2) = 2.06, x 1.01) and
     has_spectral_extinction=false; its image is unchanged. No warning at far_clip 2.5 (volpath and raycast
-    agree: exp(-1.49) = 0.2254), nor with has_spectral_extinction=false (volpath then sees the sky too)."""
+    agree: exp(-1.49) = 0.2254), nor with has_spectral_extinction=false (volpath then sees the sky too), nor in TF
+    mode (no volpath image to differ from)."""
     scene = _inside_scene({"type": "raycast", "samples_per_voxel": 8}, 1.0, kind=kind)
     img, said = _far_clip_warnings(scene)
     assert len(said) == 1, said
@@ -72,6 +73,9 @@ def test_a_far_clip_that_ends_rays_in_the_cameras_medium_is_said(kind):
     assert not _far_clip_warnings(_inside_scene({"type": "raycast"}, 1.0, kind=kind, hse=False))[1]
     far, said = _far_clip_warnings(_inside_scene({"type": "raycast", "samples_per_voxel": 8}, 2.5, kind=kind))
     assert not said and abs(far[..., 0].mean() - math.exp(-1.49)) < 2e-3
+    # a TF's image (no volpath counterpart) says nothing
+    assert not _far_clip_warnings(_inside_scene({"type": "raycast", "tf": "window", "tf_lo": 0.5, "tf_hi": 2.0,
+                                                 "tf_alpha": 0.1}, 1.0, kind=kind))[1]
 
 
 def test_a_far_clip_that_ends_rays_in_the_medium_is_said_with_their_share_and_checked_again_when_changed():
