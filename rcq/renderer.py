@@ -1292,7 +1292,8 @@ class VolumeRenderer:
                     return
         # the camera in its medium, a far_clip short of the shape: volpath ends those rays there, black (physical
         # mode: a TF's image has no volpath to differ from)
-        cut = far_clip_in_medium(scene, sensor) if sensor_medium is not None and self.options.physical else None
+        cut = (far_clip_in_medium(scene, sensor) if sensor_medium is not None and self.options.physical
+               and not self.options.hide_emitters else None)  # (with hide_emitters both show no sky)
         if cut is not None and sensor.get_medium().ptr == sensor_medium.ptr:
             warnings.warn("raycast: " + far_clip_in_medium_message(sensor, cut), stacklevel=5)
             return

@@ -17,7 +17,7 @@ from rcq import cli
 T = mi.ScalarTransform4f
 
 
-def _inside_scene(integrator, far_clip, *, kind="grid", hse=None, fov=4.0, res=8):
+def _inside_scene(integrator, far_clip, *, kind="grid", hse=None, fov=4.0, res=8, env=True):
     """A unit-extinction cube [-1, 1]^3 (a grid of ones, or a homogeneous medium) under a constant sky of 1, the
     camera inside it at z = 0.5 looking down -z (near_clip 0.01), its sensor naming the medium 'm'; ``hse``:
     the medium's has_spectral_extinction (None: Mitsuba's default, true)."""
@@ -33,9 +33,12 @@ def _inside_scene(integrator, far_clip, *, kind="grid", hse=None, fov=4.0, res=8
               "to_world": T().look_at(origin=[0, 0, 0.5], target=[0, 0, 0], up=[0, 1, 0]),
               "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
               "sampler": {"type": "independent", "sample_count": 1}, "medium": {"type": "ref", "id": "m"}}
-    return mi.load_dict({"type": "scene", "integrator": integrator, "m": med, "sensor": sensor,
-                         "env": {"type": "constant", "radiance": 1.0},
-                         "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "m"}}})
+    d = {"type": "scene", "integrator": integrator, "m": med, "sensor": sensor,
+         "env": {"type": "constant", "radiance": 1.0},
+         "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "m"}}}
+    if not env:
+        del d["env"]
+    return mi.load_dict(d)
 
 
 def _far_clip_warnings(scene) -> list[str]:
@@ -57,7 +60,8 @@ def test_a_far_clip_that_ends_rays_in_the_cameras_medium_is_said(kind):
     no ray in the medium (2.08: the farthest corner of the cube, sqrt(1 + 1 + 1.5^2) = 2.06, x 1.01) and
     has_spectral_extinction=false; its image is unchanged. No warning at far_clip 2.5 (volpath and raycast
     agree: exp(-1.49) = 0.2254), nor with has_spectral_extinction=false (volpath then sees the sky too), nor in TF
-    mode (no volpath image to differ from)."""
+    mode (no volpath image to differ from), nor with hide_emitters or without an environment emitter (neither
+    shows a sky)."""
     scene = _inside_scene({"type": "raycast", "samples_per_voxel": 8}, 1.0, kind=kind)
     img, said = _far_clip_warnings(scene)
     assert len(said) == 1, said
@@ -73,6 +77,9 @@ def test_a_far_clip_that_ends_rays_in_the_cameras_medium_is_said(kind):
     assert not _far_clip_warnings(_inside_scene({"type": "raycast"}, 1.0, kind=kind, hse=False))[1]
     far, said = _far_clip_warnings(_inside_scene({"type": "raycast", "samples_per_voxel": 8}, 2.5, kind=kind))
     assert not said and abs(far[..., 0].mean() - math.exp(-1.49)) < 2e-3
+    # hide_emitters, or no environment emitter (neither shows a sky) says nothing
+    assert not _far_clip_warnings(_inside_scene({"type": "raycast"}, 1.0, kind=kind, env=False))[1]
+    assert not _far_clip_warnings(_inside_scene({"type": "raycast", "hide_emitters": True}, 1.0, kind=kind))[1]
     # a TF's image (no volpath counterpart) says nothing
     assert not _far_clip_warnings(_inside_scene({"type": "raycast", "tf": "window", "tf_lo": 0.5, "tf_hi": 2.0,
                                                  "tf_alpha": 0.1}, 1.0, kind=kind))[1]

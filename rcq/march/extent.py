@@ -342,7 +342,8 @@ def far_clip_in_medium(scene, sensor) -> dict | None:
     "shape"}`` (the share of its probe rays, the centre, four corners and a 9 x 9 grid over the film, that meet
     no surface before their ``maxt`` and one beyond it; ``reach``, the distance from the camera to the farthest
     corner of the shape's box, a far_clip that ends no ray in it); else None, and None where the medium has no
-    ``has_spectral_extinction`` (then volpath's ray escapes at ``maxt`` and sees the environment, as raycast's).
+    ``has_spectral_extinction`` (then volpath's ray escapes at ``maxt`` and sees the environment, as raycast's)
+    or the scene no environment emitter (then both render the ray's sky 0).
 
     volpath (Mitsuba 3.9.1, ``src/integrators/volpath.cpp``) ends such a ray in the medium: its tracking escapes
     at ``maxt`` with no surface found (``si.t`` infinite), and with ``has_spectral_extinction`` (every medium's
@@ -353,8 +354,8 @@ def far_clip_in_medium(scene, sensor) -> dict | None:
     ``has_spectral_extinction=false`` 0.3701)."""
     medium = sensor.get_medium() if sensor is not None else None
     p = sensor_position(sensor)
-    if medium is None or p is None or not medium.has_spectral_extinction():
-        return None
+    if medium is None or p is None or not medium.has_spectral_extinction() or scene.environment() is None:
+        return None  # (without an environment both render such a ray 0)
     holders = [sh for sh in scene.shapes() if sh.is_medium_transition() and sh.interior_medium() is not None
                and sh.interior_medium().ptr == medium.ptr]
     inside = [sh for sh in holders if point_inside_shape(scene, sh, p)]
