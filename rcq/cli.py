@@ -642,11 +642,11 @@ def cmd_render(args) -> int:
 
         for sh, outer in unnested_interiors(scene):
             _warn(f"{integrator_name(integrator)}: " + unnested_interior_message(sh, outer))
-        from rcq.march.extent import far_clip_in_medium, far_clip_in_medium_message
+        from rcq.march.extent import clip_in_medium, clip_in_medium_message
 
-        cut = far_clip_in_medium(scene, sensor)  # a camera in a medium, a far_clip short of its shape: black
+        cut = clip_in_medium(scene, sensor)  # a camera in a medium, clips that end rays in it: black
         if cut is not None:
-            _warn(f"{integrator_name(integrator)}: " + far_clip_in_medium_message(sensor, cut))
+            _warn(f"{integrator_name(integrator)}: " + clip_in_medium_message(sensor, cut))
     from rcq.analysis.collisions import render_warning
 
     # volpath on a dense medium: hours of null collisions, said before the render starts (review78)

@@ -48,9 +48,9 @@ from rcq.march.adjoint_tf import (
 )
 from rcq.march.extent import (
     camera_outside_medium_message,
+    clip_in_medium,
+    clip_in_medium_message,
     escapes_to_zero,
-    far_clip_in_medium,
-    far_clip_in_medium_message,
     first_segment_maxt,
     media_pieces,
     medium_intervals,
@@ -515,7 +515,7 @@ def _majorant(medium) -> float | None:
 
 def _camera_pose(sensor):
     """What places a sensor's rays' origins (:func:`~rcq.march.extent.sensor_ray_origins`) and ends them
-    (:func:`~rcq.march.extent.far_clip_in_medium`): its world transform, near and far clip (0.4 ms); None where
+    (:func:`~rcq.march.extent.clip_in_medium`): its world transform, near and far clip (0.4 ms); None where
     the sensor has neither."""
     try:
         matrix = np.array(sensor.world_transform().matrix, dtype=np.float64).tobytes()
@@ -1290,12 +1290,12 @@ class VolumeRenderer:
                         "it within its shapes' box only; remove the sensor's medium if the camera is not in it",
                         stacklevel=5)
                     return
-        # the camera in its medium, a far_clip short of the shape: volpath ends those rays there, black (physical
-        # mode: a TF's image has no volpath to differ from)
-        cut = (far_clip_in_medium(scene, sensor) if sensor_medium is not None and self.options.physical
+        # the camera in its medium, a far_clip short of the shape's far side (or a near_clip past it): volpath ends
+        # those rays in the medium, black (physical mode: a TF's image has no volpath to differ from)
+        cut = (clip_in_medium(scene, sensor) if sensor_medium is not None and self.options.physical
                and not self.options.hide_emitters else None)  # (with hide_emitters both show no sky)
         if cut is not None and sensor.get_medium().ptr == sensor_medium.ptr:
-            warnings.warn("raycast: " + far_clip_in_medium_message(sensor, cut), stacklevel=5)
+            warnings.warn("raycast: " + clip_in_medium_message(sensor, cut), stacklevel=5)
             return
         if sensor_medium is not None and escapes_to_zero(sensor_medium):
             # a heterogeneous one (the camera outside its shapes): the rays that miss them end in the medium

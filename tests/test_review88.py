@@ -17,9 +17,10 @@ from rcq import cli
 T = mi.ScalarTransform4f
 
 
-def _inside_scene(integrator, far_clip, *, kind="grid", hse=None, fov=4.0, res=8, env=True):
+def _inside_scene(integrator, far_clip, *, kind="grid", hse=None, fov=4.0, res=8, env=True, near_clip=0.01,
+                  origin=(0.0, 0.0, 0.5)):
     """A unit-extinction cube [-1, 1]^3 (a grid of ones, or a homogeneous medium) under a constant sky of 1, the
-    camera inside it at z = 0.5 looking down -z (near_clip 0.01), its sensor naming the medium 'm'; ``hse``:
+    camera inside it at z = 0.5 looking down -z (near_clip 0.01 by default), its sensor naming the medium 'm'; ``hse``:
     the medium's has_spectral_extinction (None: Mitsuba's default, true)."""
     if kind == "grid":
         med = {"type": "heterogeneous", "albedo": 0.0, "scale": 1.0,
@@ -29,8 +30,8 @@ def _inside_scene(integrator, far_clip, *, kind="grid", hse=None, fov=4.0, res=8
         med = {"type": "homogeneous", "sigma_t": 1.0, "albedo": 0.0}
     if hse is not None:
         med["has_spectral_extinction"] = hse
-    sensor = {"type": "perspective", "fov": fov, "near_clip": 0.01, "far_clip": far_clip,
-              "to_world": T().look_at(origin=[0, 0, 0.5], target=[0, 0, 0], up=[0, 1, 0]),
+    sensor = {"type": "perspective", "fov": fov, "near_clip": near_clip, "far_clip": far_clip,
+              "to_world": T().look_at(origin=list(origin), target=[0, 0, 0], up=[0, 1, 0]),
               "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
               "sampler": {"type": "independent", "sample_count": 1}, "medium": {"type": "ref", "id": "m"}}
     d = {"type": "scene", "integrator": integrator, "m": med, "sensor": sensor,
@@ -45,7 +46,7 @@ def _far_clip_warnings(scene) -> list[str]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         img = np.array(mi.render(scene, spp=4, seed=1), dtype=np.float64)
-    return img, [str(w.message) for w in caught if "far_clip" in str(w.message)]
+    return img, [str(w.message) for w in caught if "_clip (" in str(w.message)]
 
 
 @pytest.mark.parametrize("kind", ["grid", "homogeneous"])
@@ -135,11 +136,11 @@ def test_compare_names_the_far_clip_and_keeps_what_volpath_renders_alike(hse):
     medium with has_spectral_extinction=false was left out too, although volpath escapes at maxt there and
     agrees with raycast (0.3701 against 0.3716): its pixels are kept now (every pixel before)."""
     from rcq.analysis.compare import escapes_line, volpath_escapes
-    from rcq.march.extent import far_clip_in_medium
+    from rcq.march.extent import clip_in_medium
 
     scene = _inside_scene({"type": "raycast"}, 1.0, kind="homogeneous", hse=hse)
     pixels, media = volpath_escapes(scene)
-    clip = far_clip_in_medium(scene, scene.sensors()[0])
+    clip = clip_in_medium(scene, scene.sensors()[0])
     if hse:
         assert pixels.all() and media == ["m"] and clip is not None
         line = escapes_line(int(pixels.sum()), int(pixels.size), media, clip, scene.sensors()[0])
@@ -147,7 +148,7 @@ def test_compare_names_the_far_clip_and_keeps_what_volpath_renders_alike(hse):
     else:
         assert not pixels.any() and clip is None
     far = _inside_scene({"type": "raycast"}, 2.5, kind="homogeneous", hse=hse)
-    assert not volpath_escapes(far)[0].any() and far_clip_in_medium(far, far.sensors()[0]) is None
+    assert not volpath_escapes(far)[0].any() and clip_in_medium(far, far.sensors()[0]) is None
 
 
 def _blob(n=8):
@@ -194,3 +195,51 @@ def test_a_gridvolume_max_value_below_its_data_is_said():
     assert not _majorant_warnings(_blob_scene({"type": "raycast"}, max_value=5.0))
     assert not _majorant_warnings(_blob_scene({"type": "raycast"}, max_value=float(_blob().max())))
     assert not _majorant_warnings(_blob_scene({"type": "raycast"}))
+
+
+@pytest.mark.parametrize("kind", ["grid", "homogeneous"])
+@pytest.mark.parametrize("hse", [None, False], ids=["default", "has_spectral_extinction=false"])
+def test_a_near_clip_past_the_mediums_far_side_is_said(kind, hse):
+    """The camera in the fog cube (z = 0.5, the far face 1.5 away) with near_clip 2: its rays start beyond the cube,
+    with no surface ahead. volpath starts them in the sensor's medium and they end in it: 0 in every pixel (0/0 of
+    the transmittance to the missing surface with has_spectral_extinction; a homogeneous medium is unbounded and
+    absorbs them with it false too; a grid medium with it false escapes and sees the sky). raycast, whose medium is
+    inside the cube, showed the sky (1.0) with nothing said. Now it warns where volpath renders 0, naming the
+    near_clip and one that starts no ray beyond the cube (below 1.5 x 0.99 = 1.485); a 60 degree view from
+    (0.2, 0.1, 0.5) towards the centre at near_clip 1.3 says 9 % of its probe rays (16^2 image mean: volpath 0.7343
+    at 1024 spp, raycast 0.7667) and suggests 1.21, at which nothing is said and the two agree (0.6930 against
+    0.6948, volpath's standard error 0.0009)."""
+    scene = _inside_scene({"type": "raycast"}, 100.0, kind=kind, hse=hse, near_clip=2.0)
+    img, said = _far_clip_warnings(scene)
+    assert img.min() == 1.0  # raycast's image: the sky
+    vp = np.array(mi.render(_inside_scene({"type": "volpath", "max_depth": -1}, 100.0, kind=kind, hse=hse,
+                                          near_clip=2.0), spp=16))
+    if kind == "grid" and hse is False:
+        assert vp.min() == 1.0 and not said  # volpath escapes and sees the sky too
+        return
+    assert np.abs(vp).max() == 0.0
+    assert len(said) == 1 and "near_clip (2) starts camera rays beyond the surface of shape 'box'" in said[0] \
+        and "(100% of the rays" in said[0] and "below 1.48 " in said[0], said
+    wide = _inside_scene({"type": "raycast"}, 100.0, kind=kind, hse=hse, near_clip=1.3, fov=60.0,
+                         origin=(0.2, 0.1, 0.5))
+    _, said = _far_clip_warnings(wide)
+    assert len(said) == 1 and "(9% of the rays" in said[0] and "below 1.21 " in said[0], said
+    params = mi.traverse(wide)
+    params["sensor.near_clip"] = 1.21
+    params.update()
+    assert not _far_clip_warnings(wide)[1]
+
+
+def test_rcq_compare_names_the_near_clip(tmp_path):
+    """``rcq compare`` of the near_clip case refused with a reason for a camera outside the medium (every pixel
+    left out: "remove the sensor's medium if the camera is outside it", while it is inside); now it names the
+    near_clip and its remedy."""
+    from rcq.analysis.compare import escapes_line, volpath_escapes
+    from rcq.march.extent import clip_in_medium
+
+    scene = _inside_scene({"type": "raycast"}, 100.0, kind="homogeneous", near_clip=2.0)
+    pixels, media = volpath_escapes(scene)
+    clip = clip_in_medium(scene, scene.sensors()[0])
+    assert pixels.all() and media == ["m"] and clip["kind"] == "near"
+    line = escapes_line(int(pixels.sum()), int(pixels.size), media, clip, scene.sensors()[0])
+    assert "near_clip (2) starts camera rays beyond" in line and "lower the sensor's near_clip below" in line, line

@@ -65,7 +65,7 @@ from rcq.analysis.stats import agreement
 from rcq.errors import OptionError
 from rcq.io import images as io
 from rcq.io.scene import load_scene_with, render
-from rcq.march.extent import far_clip_in_medium
+from rcq.march.extent import clip_in_medium
 from rcq.volume.grid import undrawn_shapes
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
@@ -337,7 +337,7 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
     passes = _through(scene)
     live, escaped = mi.Bool(True), mi.Bool(False)
     # the rays a far_clip ends in the sensor's medium (a surface beyond their maxt): escaped at maxt, which
-    # volpath renders 0 where the medium has has_spectral_extinction (far_clip_in_medium), a homogeneous one too
+    # volpath renders 0 where the medium has has_spectral_extinction (clip_in_medium), a homogeneous one too
     clipped = (current >= 0) & ~scene.ray_test(ray) & scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time,
                                                                               ray.wavelengths))
     for _ in range(max_hits):
@@ -534,13 +534,13 @@ def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independen
 
 
 def escapes_line(n: int, of: int, names, clip: dict | None = None, sensor=None) -> str:
-    """What compare says of :func:`volpath_escapes`'s pixels; ``clip``: the sensor's far_clip that ends rays in
-    its medium (:func:`rcq.march.extent.far_clip_in_medium`), said as their cause (with ``sensor``)."""
+    """What compare says of :func:`volpath_escapes`'s pixels; ``clip``: the sensor's clipping plane that ends rays
+    in its medium (:func:`rcq.march.extent.clip_in_medium`), said as their cause (with ``sensor``)."""
     if clip is not None:
-        from rcq.march.extent import far_clip_in_medium_message
+        from rcq.march.extent import clip_in_medium_message
 
         return (f"NOTE: {n} of {of} pixels left out of the agreement, volpath's 0 where raycast shows the "
-                f"environment: {far_clip_in_medium_message(sensor, clip)}")
+                f"environment: {clip_in_medium_message(sensor, clip)}")
     return (f"NOTE: {n} of {of} pixels left out of the agreement: their camera rays leave the medium "
             f"{', '.join(map(repr, names))} without reaching a surface (the sensor's medium, rays that miss its "
             "shape; or a shape's exterior medium, rays leaving that shape), which volpath 3.9.1 renders 0 (a "
@@ -759,8 +759,9 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # its warning that raycast draws media only (shapes it does not draw) is said once: each raycast and
     # rcq_exact of the rows below, and the box-filter copy of the scene, would say it again (4 times before)
     warnings.filterwarnings("ignore", message=r"(raycast|rcq_exact) draws media only: ")
-    # and its warning of a far_clip that ends rays in the sensor's medium: said in the NOTE of those pixels
-    warnings.filterwarnings("ignore", message=r"raycast: .* its far_clip \(.*\) ends camera rays inside it")
+    # and its warning of a clipping plane that ends rays in the sensor's medium: said in the NOTE of those pixels
+    warnings.filterwarnings("ignore", message=r"raycast: .* its (far_clip \(.*\) ends camera rays inside it|"
+                                              r"near_clip \(.*\) starts camera rays beyond)")
     f_ref = reference_rate(grids)  # 16, or 64 where a scattering volume is a few voxels across
     checked = {"samples_per_voxel": f_ref, "termination": 0.0, **own, **(raycast_options or {})}
     probe.renderer.options = probe.renderer.options.with_(**checked)
@@ -806,7 +807,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     escapes, escaped_media = volpath_escapes(agree_scene)
     escapes_own = escapes if agree_scene is scene else volpath_escapes(scene)[0]
     clip_sensor = agree_scene.sensors()[0]
-    clip = far_clip_in_medium(agree_scene, clip_sensor) if escapes.any() else None
+    clip = clip_in_medium(agree_scene, clip_sensor) if escapes.any() else None
     if not (mask & ~escapes).any():  # the test would pass on the background alone
         raise OptionError(
             f"compare: every pixel that sees a medium is left out of the agreement, so nothing would be tested: "

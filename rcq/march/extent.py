@@ -336,26 +336,30 @@ def escapes_to_zero(medium) -> bool:
     return medium is not None and (medium.is_homogeneous() or medium.has_spectral_extinction())
 
 
-def far_clip_in_medium(scene, sensor) -> dict | None:
-    """Where ``sensor``'s ``far_clip`` ends camera rays inside the medium it names as its ``medium`` before they
-    meet a surface, with the camera inside a shape that holds that medium: ``{"far_clip", "share", "reach",
-    "shape"}`` (the share of its probe rays, the centre, four corners and a 9 x 9 grid over the film, that meet
-    no surface before their ``maxt`` and one beyond it; ``reach``, the distance from the camera to the farthest
-    corner of the shape's box, a far_clip that ends no ray in it); else None, and None where the medium has no
-    ``has_spectral_extinction`` (then volpath's ray escapes at ``maxt`` and sees the environment, as raycast's)
-    or the scene no environment emitter (then both render the ray's sky 0).
+def clip_in_medium(scene, sensor) -> dict | None:
+    """Where ``sensor``'s clipping planes make camera rays end in the medium it names as its ``medium``, the camera
+    being inside a shape that holds that medium (with an environment emitter: without one both renderers give
+    such a ray 0); else None. Read from its probe rays (the film's centre, four corners and a 9 x 9 grid):
 
-    volpath (Mitsuba 3.9.1, ``src/integrators/volpath.cpp``) ends such a ray in the medium: its tracking escapes
-    at ``maxt`` with no surface found (``si.t`` infinite), and with ``has_spectral_extinction`` (every medium's
-    default, homogeneous too) the throughput is multiplied by ``Medium::transmittance_eval_pdf``'s transmittance
-    to that missing surface over its pdf, 0/0, taken as 0: the pixel is black. raycast cuts the medium at the
-    clip and shows the environment through the cut (measured: a unit-extinction cube, camera 1.49 from its exit
-    face, far_clip 1.0: volpath 0.0000 in every pixel, raycast 0.3714, volpath with
-    ``has_spectral_extinction=false`` 0.3701)."""
+    * ``{"kind": "far", "far_clip", "share", "reach", "shape"}``: its ``far_clip`` ends rays inside the medium
+      before they meet a surface (none before ``maxt``, one beyond it); ``reach``, the distance from the camera to
+      the farthest corner of the shape's box, a far_clip that ends no ray in it. volpath (Mitsuba 3.9.1,
+      ``src/integrators/volpath.cpp``) ends such a ray in the medium: its tracking escapes at ``maxt`` with no
+      surface found (``si.t`` infinite), and with ``has_spectral_extinction`` (every medium's default,
+      homogeneous too) the throughput is multiplied by ``Medium::transmittance_eval_pdf``'s transmittance to that
+      missing surface over its pdf, 0/0, taken as 0: the pixel is black. raycast cuts the medium at the clip and
+      shows the environment through the cut (measured: a unit-extinction cube, camera 1.49 from its exit face,
+      far_clip 1.0: volpath 0.0000 in every pixel, raycast 0.3714, volpath with ``has_spectral_extinction=false``
+      0.3701, which escapes at ``maxt`` and sees the sky: not said then).
+    * ``{"kind": "near", "near_clip", "share", "below", "shape"}``: its ``near_clip`` starts rays beyond the
+      shape's surface with no surface ahead of them; ``below``, a near_clip that starts none there. volpath
+      starts them in the sensor's medium and they end in it, 0 (as above; a homogeneous medium is unbounded and
+      absorbs them, has_spectral_extinction or not: :func:`escapes_to_zero`); raycast, whose medium is inside the
+      shape, shows the environment (a camera 1.5 inside a cube, near_clip 2: volpath 0.0, raycast 1.0)."""
     medium = sensor.get_medium() if sensor is not None else None
     p = sensor_position(sensor)
-    if medium is None or p is None or not medium.has_spectral_extinction() or scene.environment() is None:
-        return None  # (without an environment both render such a ray 0)
+    if medium is None or p is None or not escapes_to_zero(medium) or scene.environment() is None:
+        return None
     holders = [sh for sh in scene.shapes() if sh.is_medium_transition() and sh.interior_medium() is not None
                and sh.interior_medium().ptr == medium.ptr]
     inside = [sh for sh in holders if point_inside_shape(scene, sh, p)]
@@ -366,37 +370,60 @@ def far_clip_in_medium(scene, sensor) -> dict | None:
         u = [0.5, 0.0, 1.0, 0.0, 1.0] + list(np.repeat(grid, 9))
         v = [0.5, 0.0, 0.0, 1.0, 1.0] + list(np.tile(grid, 9))
         ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
-        # a surface beyond maxt, none before: the clip's doing (not a ray that slips through an edge of the
-        # shape's mesh, which meets no surface at any length: the corner ray of a 60 degree view along a cube's
-        # edge, whose 0 in volpath has nothing to do with the clip)
+        n = len(u)
+        o = np.broadcast_to(np.array(ray.o, dtype=np.float64).reshape(3, -1).T, (n, 3))
+        d = np.broadcast_to(np.array(ray.d, dtype=np.float64).reshape(3, -1).T, (n, 3))
+        # where the ray would start without its near_clip: the camera (perspective), the film's plane (orthographic)
+        s = np.einsum("ij,ij->i", o - p, d)
+        base = o - s[:, None] * d
+        first = scene.ray_intersect(mi.Ray3f(mi.Point3f(*base.T.astype(np.float32)),
+                                             mi.Vector3f(*d.T.astype(np.float32))))
+        t_first = np.broadcast_to(np.array(first.t, dtype=np.float64).ravel(), (n,))
         beyond = mi.Ray3f(ray.o, ray.d, dr.inf, ray.time, ray.wavelengths)
-        cut = np.broadcast_to(np.array(~scene.ray_test(ray) & scene.ray_test(beyond), dtype=bool).ravel(),
-                              (len(u),))
+        ahead = np.broadcast_to(np.array(scene.ray_test(beyond), dtype=bool).ravel(), (n,))
+        before_maxt = np.broadcast_to(np.array(scene.ray_test(ray), dtype=bool).ravel(), (n,))
     except Exception:  # noqa: BLE001 - a sensor plugin that samples no rays this way: nothing to say
         return None
-    if not cut.any():
-        return None
+    # the near plane past the first surface, nothing ahead (not a ray that slips through an edge of the shape's
+    # mesh from the camera on, which meets no surface at any length: the corner ray of a 60 degree view along a
+    # cube's edge, whose 0 in volpath has nothing to do with the clips)
+    past = (s > t_first) & ~ahead
+    if past.any():
+        near = float(sensor.near_clip()) if hasattr(sensor, "near_clip") else float("nan")
+        return {"kind": "near", "near_clip": near, "share": float(past.mean()), "shape": inside[0],
+                "below": float(np.min(t_first[past] * near / s[past]))}
+    cut = ~before_maxt & ahead & (s <= t_first)  # a surface beyond maxt, none before: the far clip's doing
+    if not cut.any() or not medium.has_spectral_extinction():
+        return None  # (without has_spectral_extinction volpath's ray escapes at maxt and sees the sky, as raycast's)
     box = inside[0].bbox()
     corners = np.array([[x, y, z] for x in (box.min.x, box.max.x) for y in (box.min.y, box.max.y)
                         for z in (box.min.z, box.max.z)], dtype=np.float64)
     far_clip = float(sensor.far_clip()) if hasattr(sensor, "far_clip") else float("nan")
-    return {"far_clip": far_clip, "share": float(cut.mean()), "shape": inside[0],
+    return {"kind": "far", "far_clip": far_clip, "share": float(cut.mean()), "shape": inside[0],
             "reach": float(np.max(np.linalg.norm(corners - p, axis=1)))}
 
 
-def far_clip_in_medium_message(sensor, cut: dict) -> str:
-    """The warning for :func:`far_clip_in_medium`'s ``cut``."""
+def clip_in_medium_message(sensor, cut: dict) -> str:
+    """The warning for :func:`clip_in_medium`'s ``cut``."""
     medium, shape = sensor.get_medium(), cut["shape"]
     who = f"sensor {sensor.id()!r}" if sensor.id() else "the sensor"
     mid = repr(medium.id()) if medium.id() else "(no id)"
+    rays = f"{cut['share']:.0%} of the rays through the film's centre, corners and a 9 x 9 grid"
+    zero = ("path ends there and renders them 0 (Mitsuba 3.9.1: the transmittance to the missing surface over its "
+            "pdf, 0/0, with has_spectral_extinction, every medium's default")
+    if cut["kind"] == "near":
+        named = f"shape {shape.id()!r}" if shape.id() else "the medium's shape"
+        return (f"{who} is in the medium {mid} and its near_clip ({cut['near_clip']:g}) starts camera rays beyond "
+                f"the surface of {named}, with no surface ahead ({rays}): volpath starts them in the sensor's "
+                f"medium, and its {zero}; a homogeneous medium is unbounded and absorbs them), while raycast, whose "
+                f"medium is inside the shape, shows the environment; lower the sensor's near_clip below "
+                f"{cut['below'] * 0.99:.3g} (<float name=\"near_clip\" value=\"...\"/>)")
     box = f"shape {shape.id()!r}'s box" if shape.id() else "the box of the medium's shape"
     return (f"{who} is in the medium {mid} and its far_clip ({cut['far_clip']:g}) ends camera rays "
-            f"inside it, before they meet a surface ({cut['share']:.0%} of the rays through the film's centre, "
-            f"corners and a 9 x 9 grid): volpath's path ends there and renders them 0 (Mitsuba 3.9.1: the "
-            "transmittance to the missing surface over its pdf, 0/0, with has_spectral_extinction, every medium's "
-            "default), while raycast cuts the medium at the clip and shows the environment through it; raise "
-            f"the sensor's far_clip to {cut['reach'] * 1.01:.3g} or more (the farthest corner of {box} from the "
-            "camera: <float name=\"far_clip\" value=\"...\"/>), "
+            f"inside it, before they meet a surface ({rays}): volpath's {zero}), while raycast cuts the medium at "
+            f"the clip and shows the environment through it; raise the sensor's far_clip to "
+            f"{cut['reach'] * 1.01:.3g} or more (the farthest corner of {box} from the camera: "
+            "<float name=\"far_clip\" value=\"...\"/>), "
             "or give the medium <boolean name=\"has_spectral_extinction\" value=\"false\"/>, with which volpath "
             "shows the environment too")
 
