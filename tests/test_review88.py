@@ -243,3 +243,38 @@ def test_rcq_compare_names_the_near_clip(tmp_path):
     assert pixels.all() and media == ["m"] and clip["kind"] == "near"
     line = escapes_line(int(pixels.sum()), int(pixels.size), media, clip, scene.sensors()[0])
     assert "near_clip (2) starts camera rays beyond" in line and "lower the sensor's near_clip below" in line, line
+
+
+def test_a_camera_moving_in_the_medium_compiles_no_kernel_per_pose(rng):
+    """A fly-through: the camera moves inside the fog each frame. raycast's camera check (run for each new pose)
+    tested the camera's position against the medium's shape with the point as a Dr.Jit literal, so every pose
+    compiled new kernels (about 75 ms of compilation a frame: benchmarks/review88_clip_check.py, a 64^2 frame at
+    4 spp 75.6 ms before against 15.6 ms now, the check 80 ms against 5.9 ms; BENCHMARKS.md, review88). Now the
+    point is opaque: after a first pose, checks (``point_inside_shape``, ``clip_in_medium``) at new random
+    points compile nothing (every JIT kernel an in-memory cache hit; Dr.Jit's kernel history)."""
+    import drjit as dr
+
+    from rcq.march.extent import clip_in_medium, point_inside_shape
+
+    scene = _inside_scene({"type": "raycast"}, 1.0, fov=60.0)
+    shape = scene.shapes()[0]
+    params = mi.traverse(scene)
+
+    def poses():
+        p = rng.uniform(-0.5, 0.5, 3)
+        assert point_inside_shape(scene, shape, p)
+        params["sensor.to_world"] = T().look_at(origin=p.tolist(), target=[0, 0, -1], up=[0, 1, 0])
+        params.update()
+        clip_in_medium(scene, scene.sensors()[0])
+
+    poses()  # the first pose compiles
+    was = dr.flag(dr.JitFlag.KernelHistory)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # (emptied)
+        for _ in range(3):
+            poses()
+        compiled = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT and not k["cache_hit"]]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, was)
+    assert not compiled, f"{len(compiled)} kernels compiled for 3 new poses"

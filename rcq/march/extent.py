@@ -290,7 +290,10 @@ def point_inside_shape(scene, shape, p, box_to_local: np.ndarray | None = None) 
     if np.any(p <= lo) or np.any(p >= hi):
         return False
     ptr = mi.ShapePtr(shape)
-    ray = mi.Ray3f(mi.Point3f(*(float(c) for c in p)), dr.normalize(mi.Vector3f(0.5773, 0.5774, 0.5775)))
+    # the point opaque: as a literal it made a new kernel for each point (each pose of a camera moving in a
+    # medium, each of its rays' origins: about 0.1 s a frame of compilation in a fly-through)
+    ray = mi.Ray3f(mi.Point3f(*(dr.opaque(mi.Float, float(c)) for c in p)),
+                   dr.normalize(mi.Vector3f(0.5773, 0.5774, 0.5775)))
     for _ in range(256):
         si = scene.ray_intersect(ray)
         if not bool(si.is_valid()[0]):
@@ -371,17 +374,16 @@ def clip_in_medium(scene, sensor) -> dict | None:
         v = [0.5, 0.0, 0.0, 1.0, 1.0] + list(np.tile(grid, 9))
         ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
         n = len(u)
-        o = np.broadcast_to(np.array(ray.o, dtype=np.float64).reshape(3, -1).T, (n, 3))
-        d = np.broadcast_to(np.array(ray.d, dtype=np.float64).reshape(3, -1).T, (n, 3))
         # where the ray would start without its near_clip: the camera (perspective), the film's plane (orthographic)
-        s = np.einsum("ij,ij->i", o - p, d)
-        base = o - s[:, None] * d
-        first = scene.ray_intersect(mi.Ray3f(mi.Point3f(*base.T.astype(np.float32)),
-                                             mi.Vector3f(*d.T.astype(np.float32))))
-        t_first = np.broadcast_to(np.array(first.t, dtype=np.float64).ravel(), (n,))
-        beyond = mi.Ray3f(ray.o, ray.d, dr.inf, ray.time, ray.wavelengths)
-        ahead = np.broadcast_to(np.array(scene.ray_test(beyond), dtype=bool).ravel(), (n,))
-        before_maxt = np.broadcast_to(np.array(scene.ray_test(ray), dtype=bool).ravel(), (n,))
+        o, d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
+        s = dr.dot(o - mi.Point3f(*(dr.opaque(mi.Float, float(c)) for c in p)), d)  # (opaque: a camera
+        # that moves each frame would bake its position into a new kernel each frame)
+        t_first = scene.ray_intersect(mi.Ray3f(o - s * d, d)).t
+        ahead = scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time, ray.wavelengths))
+        before_maxt = scene.ray_test(ray)
+        dr.eval(s, t_first, ahead, before_maxt)  # one kernel (a camera moved each frame runs this each frame)
+        s, t_first = (np.broadcast_to(np.array(x, dtype=np.float64).ravel(), (n,)) for x in (s, t_first))
+        ahead, before_maxt = (np.broadcast_to(np.array(x, dtype=bool).ravel(), (n,)) for x in (ahead, before_maxt))
     except Exception:  # noqa: BLE001 - a sensor plugin that samples no rays this way: nothing to say
         return None
     # the near plane past the first surface, nothing ahead (not a ray that slips through an edge of the shape's
