@@ -278,3 +278,27 @@ def test_a_camera_moving_in_the_medium_compiles_no_kernel_per_pose(rng):
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, was)
     assert not compiled, f"{len(compiled)} kernels compiled for 3 new poses"
+
+
+def test_compare_leaves_out_every_pixel_part_of_which_a_clip_ends_in_the_medium():
+    """The 60 degree view from (0.2, 0.1, 0.5) in the fog cube at near_clip 1.3: the rays the near plane starts
+    beyond the cube cover a region of the film whose edge runs down its left side as a sliver, 7.6 % of pixel
+    (2, 0) and 1 % of (3, 0), which none of compare's 4 x 4 probe rays a pixel met (and a single escaping probe
+    ray is dropped as a crack between a mesh's triangles). Those pixels were kept in the agreement, volpath 0.928
+    against raycast's 0.997 in (2, 0) at 16 x 256 spp: ``rcq compare`` FAILed (max |t| 12.6, p(regions) 6e-9 at
+    16x16, 8 x 256 spp). Now the rays the clips end in the medium are also found at the probe cells' corners and
+    are never taken for cracks: every pixel with any of its area so cut (found here on a 32 x 32 grid a pixel) is
+    left out (19 pixels, 15 before; 16 have some on the 32 x 32 grid), and compare agrees (max |t| 4.0)."""
+    from rcq.analysis.compare import volpath_escapes
+
+    scene = _inside_scene({"type": "raycast"}, 100.0, fov=60.0, origin=(0.2, 0.1, 0.5), near_clip=1.3, res=16)
+    pixels, media = volpath_escapes(scene)
+    n, W = 32, 16
+    y, x = np.mgrid[0:W * n, 0:W * n]
+    ray, _ = scene.sensors()[0].sample_ray(0.0, 0.5, mi.Point2f(((x.ravel() + 0.5) / (W * n)).astype(np.float32),
+                                                               ((y.ravel() + 0.5) / (W * n)).astype(np.float32)),
+                                           mi.Point2f(0.5, 0.5))
+    outside = np.any(np.abs(np.array(ray.o)) >= 1.0, axis=0).reshape(W, n, W, n).any(axis=(1, 3))
+    assert outside[2, 0] and outside[3, 0], outside.sum()
+    assert media == ["m"] and not (outside & ~pixels).any(), np.argwhere(outside & ~pixels)
+    assert pixels.sum() <= outside.sum() + 4 * W  # and not much more: the band of the filter's reach at most

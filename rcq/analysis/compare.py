@@ -65,7 +65,7 @@ from rcq.analysis.stats import agreement
 from rcq.errors import OptionError
 from rcq.io import images as io
 from rcq.io.scene import load_scene_with, render
-from rcq.march.extent import clip_in_medium
+from rcq.march.extent import clip_in_medium, sensor_position
 from rcq.volume.grid import undrawn_shapes
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
@@ -280,15 +280,17 @@ def _through(scene):
     return passes
 
 
-def _camera_rays(scene, sub: int | None = None):
-    """Camera rays of the first sensor, ``sub`` x ``sub`` a pixel, with the film's (W, H) and ``sub``."""
+def _camera_rays(scene, sub: int | None = None, corners: bool = False):
+    """Camera rays of the first sensor, ``sub`` x ``sub`` a pixel, with the film's (W, H) and ``sub``; ``corners``:
+    the rays through the corners of those probe cells instead, (H sub + 1) x (W sub + 1)."""
     s = scene.sensors()[0]
     W, H = (int(v) for v in s.film().crop_size())
     if sub is None:  # 4 x 4 rays a pixel, fewer for large films: at most about 2^22 rays in all
         sub = max(1, min(4, int(math.sqrt(2**22 / max(W * H, 1)))))
-    y, x = np.mgrid[0:H * sub, 0:W * sub]
-    pos = mi.Point2f(((x.ravel() + 0.5) / (W * sub)).astype(np.float32),
-                     ((y.ravel() + 0.5) / (H * sub)).astype(np.float32))
+    at = 0.0 if corners else 0.5
+    y, x = np.mgrid[0:H * sub + corners, 0:W * sub + corners]
+    pos = mi.Point2f(((x.ravel() + at) / (W * sub)).astype(np.float32),
+                     ((y.ravel() + at) / (H * sub)).astype(np.float32))
     ray, _ = s.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
     return ray, W, H, sub
 
@@ -340,6 +342,12 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
     # volpath renders 0 where the medium has has_spectral_extinction (clip_in_medium), a homogeneous one too
     clipped = (current >= 0) & ~scene.ray_test(ray) & scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time,
                                                                               ray.wavelengths))
+    # the rays the clips end in the sensor's medium (that far_clip, or a near_clip that starts them beyond its
+    # shape): never a crack between a mesh's triangles (_filter_reach's cracks), so kept however few, and found
+    # at the probe cells' corners too: the region such a clip cuts off can be a sliver along an edge of the film
+    # that no probe ray meets (7.6 % of an edge pixel's area, its 16 probe rays outside it: volpath 0.928 against
+    # raycast's 0.997 there, a FAIL)
+    by_clip = _clip_escapes(scene, sensor, ray, media[start] if start >= 0 else None)
     for _ in range(max_hits):
         if not dr.any(live):
             break
@@ -359,8 +367,37 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
     escaped &= biased
     which = np.unique(np.array(dr.select(escaped, current, -1)))
     names = [media[i].id() or f"medium {i}" for i in which if i >= 0]
-    hit = np.broadcast_to(np.array(escaped, bool), (H * sub * W * sub,)).reshape(H * sub, W * sub)
-    return _filter_reach(hit, sub, float(sensor.film().rfilter().radius())), names
+    n, radius = H * sub * W * sub, float(sensor.film().rfilter().radius())
+    hit = np.broadcast_to(np.array(escaped & ~by_clip, bool), (n,)).reshape(H * sub, W * sub)
+    cut = np.broadcast_to(np.array(by_clip, bool), (n,)).reshape(H * sub, W * sub)
+    if start >= 0:
+        corners, _, _, _ = _camera_rays(scene, sub, corners=True)
+        c = _clip_escapes(scene, sensor, corners, media[start])
+        c = np.broadcast_to(np.array(c, bool), ((H * sub + 1) * (W * sub + 1),)).reshape(H * sub + 1, W * sub + 1)
+        cut = cut | c[:-1, :-1] | c[1:, :-1] | c[:-1, 1:] | c[1:, 1:]
+        name = media[start].id() or f"medium {start}"
+        if cut.any() and name not in names:  # (found at the corners alone)
+            names = names + [name]
+    return _filter_reach(hit, sub, radius) | _filter_reach(cut, sub, radius, cracks=False), names
+
+
+def _clip_escapes(scene, sensor, ray, medium) -> mi.Bool:
+    """The camera rays ``ray`` that start in ``medium`` (the sensor's; None: none) and that the sensor's clips end
+    in it, which volpath renders 0 (:func:`rcq.march.extent.clip_in_medium`): a far_clip before their first
+    surface where one lies beyond it (with ``has_spectral_extinction``), a near_clip that starts them beyond the
+    first surface from the camera (its position; an orthographic film's plane) with none ahead (a medium that
+    :func:`~rcq.march.extent.escapes_to_zero`)."""
+    from rcq.march.extent import escapes_to_zero
+
+    p = sensor_position(sensor)
+    n = max(dr.width(ray.o), dr.width(ray.d))
+    if medium is None or p is None or not escapes_to_zero(medium):
+        return dr.zeros(mi.Bool, n)
+    ahead = scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time, ray.wavelengths))
+    out = (~scene.ray_test(ray) & ahead) if medium.has_spectral_extinction() else dr.zeros(mi.Bool, n)
+    o, d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
+    t = dr.dot(o - mi.Point3f(*(dr.opaque(mi.Float, float(c)) for c in p)), d)
+    return out | ((t > scene.ray_intersect(mi.Ray3f(o - t * d, d)).t) & ~ahead)
 
 
 def undrawn_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> tuple:
