@@ -134,6 +134,24 @@ def _render_op(frame, method: str = "eval"):
     return op if cls is not None and isinstance(op, cls) else None
 
 
+def _rendered_sensor(frame, scene):
+    """The sensor that ``mi.render`` renders where its render op's ``eval`` is among ``frame`` and the few frames
+    above it (a ``sample`` that another integrator's render calls: Mitsuba's ``aov`` renders its nested
+    integrators' images through their own ``render``, then its channels through their ``sample``, and
+    ``moment`` through ``sample`` alone), of ``scene``; else None. Without it such a ``sample`` shaded for the
+    scene's first sensor: ``order="pre"`` with Phong shading rendered for sensor 1 under ``aov`` had the film's
+    colour channels 0.218 off the image raycast alone renders."""
+    for _ in range(8):
+        if frame is None:
+            return None
+        op = _render_op(frame, "eval")
+        if op is not None:
+            sensor = getattr(op, "sensor", None)
+            return sensor if getattr(op, "scene", None) is scene and isinstance(sensor, mi.Sensor) else None
+        frame = frame.f_back
+    return None
+
+
 def _render_op_calling(frame, method: str):
     """The render op whose ``method`` (``forward``, ``backward``) called a derivative, ``frame`` being the
     derivative's caller (the decorators' wrappers between them are passed over); None where the derivative was
@@ -513,8 +531,15 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # the sensor itself is noted by render() (None where sample() is called otherwise)
         _refuse_other_variant(self)
         final = {} if self._finals is not None and self._keeping else None  # kept for render_backward
-        L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True,
-                                              final=final)
+        noted = self.renderer.sensor is None and _rendered_sensor(sys._getframe(1), scene)
+        if noted:  # an outer integrator's render (aov, moment) of mi.render's sensor: shaded for its view
+            self.renderer.sensor = noted
+        try:
+            L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True,
+                                                  final=final)
+        finally:
+            if noted:
+                self.renderer.sensor = None
         if self._finals is not None:
             self._finals.append(final)
         return L, valid, aovs

@@ -302,3 +302,54 @@ def test_compare_leaves_out_every_pixel_part_of_which_a_clip_ends_in_the_medium(
     assert outside[2, 0] and outside[3, 0], outside.sum()
     assert media == ["m"] and not (outside & ~pixels).any(), np.argwhere(outside & ~pixels)
     assert pixels.sum() <= outside.sum() + 4 * W  # and not much more: the band of the filter's reach at most
+
+
+def _two_sensor_scene(integrator):
+    """The 8^3 blob (scale 2) under a sun and a sky, seen by sensor 0 from z = 4 and sensor 1 from (3, 1, 2)."""
+    def cam(origin):
+        return {"type": "perspective", "fov": 40,
+                "to_world": T().look_at(origin=list(origin), target=[0, 0, 0], up=[0, 1, 0]),
+                "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}},
+                "sampler": {"type": "independent", "sample_count": 1}}
+    grid = {"type": "gridvolume", "data": mi.TensorXf(_blob()[..., None]),
+            "to_world": T().translate([-1, -1, -1]).scale(2)}
+    return mi.load_dict({
+        "type": "scene", "integrator": integrator, "cam0": cam([0, 0, 4]), "cam1": cam([3, 1, 2]),
+        "env": {"type": "constant", "radiance": 1.0},
+        "sun": {"type": "directional", "direction": [0.3, -1, -0.4], "irradiance": 2.0},
+        "vol": {"type": "cube", "bsdf": {"type": "null"},
+                "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": 2.0, "sigma_t": grid}}})
+
+
+SHADED_PRE = {"type": "raycast", "order": "pre", "shading": "phong", "tf": "window", "tf_lo": 0.3, "tf_hi": 1.0,
+              "tf_alpha": 0.3}
+
+
+@pytest.mark.parametrize("outer", ["aov", "moment"])
+@pytest.mark.parametrize("sensor", [0, 1])
+def test_raycast_nested_in_aov_or_moment_shades_for_the_rendered_sensor(outer, sensor):
+    """A user nests raycast (order="pre" with Phong shading: the grid classified for one view direction) in
+    Mitsuba's ``aov`` integrator (``"aovs": "dd.y:depth"``) or its ``moment`` integrator and renders sensor 1
+    with ``mi.render(scene, sensor=1)``. ``aov`` renders the nested image through raycast's ``render`` (which
+    notes the sensor) and then its own channels, and ``moment`` everything, through raycast's ``sample``,
+    which shaded for the scene's first sensor: the film's colour channels (what ``film.bitmap()`` and an EXR
+    hold; moment's image itself) were 0.138 off raycast's own image of sensor 1 here (0.218 on a 16^2 view). Now
+    ``sample`` takes the sensor of the ``mi.render`` that called it: within 1e-6 (same seed), for sensor 0 as
+    before."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # (the medium's scale has no effect with a TF)
+        alone = np.array(mi.render(_two_sensor_scene(SHADED_PRE), sensor=sensor, spp=4, seed=1))
+        wrapped = {"type": outer, "my": SHADED_PRE} if outer == "moment" else \
+            {"type": "aov", "aovs": "dd.y:depth", "my": SHADED_PRE}
+        scene = _two_sensor_scene(wrapped)
+        img = np.array(mi.render(scene, sensor=sensor, spp=4, seed=1))
+    if outer == "aov":
+        bitmap = scene.sensors()[sensor].film().bitmap()
+        names = [f.name for f in bitmap.struct_()]
+        film = np.array(bitmap)
+        colour = np.stack([film[..., names.index(c)] for c in ("my.R", "my.G", "my.B")], axis=-1)
+        assert np.abs(film[..., :3] - alone[..., :3]).max() < 1e-6
+    else:
+        colour = img[..., :3]
+    assert np.abs(colour - alone[..., :3]).max() < 1e-6, np.abs(colour - alone[..., :3]).max()
+    assert alone[..., :3].std() > 0.01  # an image that shading changes
