@@ -48,6 +48,8 @@ from rcq.march.adjoint_tf import (
 )
 from rcq.march.extent import (
     camera_outside_medium_message,
+    clip_in_medium,
+    clip_in_medium_message,
     escapes_to_zero,
     first_segment_maxt,
     media_pieces,
@@ -499,18 +501,34 @@ class _Final:
     C_err: object
 
 
+def _majorant(medium) -> float | None:
+    """The medium's majorant as volpath takes it (``Medium::get_majorant``: scale x its sigma_t volume's ``max()``,
+    a gridvolume's ``max_value`` where given; the largest channel), or None (no medium, or a homogeneous one,
+    whose tracking needs none)."""
+    if medium is None or medium.is_homogeneous():
+        return None
+    try:
+        return float(np.max(np.asarray(medium.get_majorant(dr.zeros(mi.MediumInteraction3f)))))
+    except Exception:  # noqa: BLE001 - a medium plugin without one
+        return None
+
+
 def _camera_pose(sensor):
-    """What places a sensor's rays' origins (:func:`~rcq.march.extent.sensor_ray_origins`): its world transform
-    and near clip (0.4 ms); None where the sensor has neither."""
+    """What places a sensor's rays' origins (:func:`~rcq.march.extent.sensor_ray_origins`) and ends them
+    (:func:`~rcq.march.extent.clip_in_medium`): its world transform, near and far clip (0.4 ms); None where
+    the sensor has neither."""
     try:
         matrix = np.array(sensor.world_transform().matrix, dtype=np.float64).tobytes()
     except Exception:  # noqa: BLE001 - a sensor plugin without a world transform
         return None
-    near = getattr(sensor, "near_clip", None)
-    try:
-        return matrix, float(near()) if callable(near) else None
-    except Exception:  # noqa: BLE001
-        return matrix, None
+    clips = []
+    for name in ("near_clip", "far_clip"):
+        clip = getattr(sensor, name, None)
+        try:
+            clips.append(float(clip()) if callable(clip) else None)
+        except Exception:  # noqa: BLE001
+            clips.append(None)
+    return (matrix, *clips)
 
 
 class VolumeRenderer:
@@ -691,6 +709,20 @@ class VolumeRenderer:
             warnings.warn(
                 f"the sigma_t grid holds negative values (min {float(g.data.min()):.3g}); physical "
                 "mode clamps extinction at 0 (as volpath's majorant-based tracking cannot use them either)",
+                stacklevel=3,
+            )
+        top = float(g.scale) * float(g.data.max())
+        majorant = _majorant(g.medium)
+        if majorant is not None and top > 0.0 and majorant < top * (1.0 - 1e-6):
+            # a gridvolume's max_value below its data's largest value (Mitsuba takes it unchecked)
+            warnings.warn(
+                f"the medium{' of ' + repr(g.shape_id) if g.shape_id else ''} has a majorant of {majorant:.4g} (scale "
+                f"x its sigma_t gridvolume's max_value) below its largest extinction, {top:.4g} (scale x the grid's "
+                "largest value): volpath's delta tracking then takes every tentative collision where the extinction "
+                "is above the majorant as a real one, tracking an extinction of at most the majorant there "
+                "(measured: a blob of largest extinction 1.65 under a majorant of 0.6, image mean 0.8952 against "
+                "raycast's 0.8844, 21 standard errors apart in one pixel); raycast renders the grid's own values; "
+                f"remove the gridvolume's max_value, or set it to {float(g.data.max()):.6g} or more",
                 stacklevel=3,
             )
         if g.scale < 0.0 and float(g.data.max()) > 0.0:  # negative extinction wherever the data are positive
@@ -1281,6 +1313,13 @@ class VolumeRenderer:
                         "it within its shapes' box only; remove the sensor's medium if the camera is not in it",
                         stacklevel=5)
                     return
+        # the camera in its medium, a far_clip short of the shape's far side (or a near_clip past it): volpath ends
+        # those rays in the medium, black (physical mode: a TF's image has no volpath to differ from)
+        cut = (clip_in_medium(scene, sensor) if sensor_medium is not None and self.options.physical
+               and not self.options.hide_emitters else None)  # (with hide_emitters both show no sky)
+        if cut is not None and sensor.get_medium().ptr == sensor_medium.ptr:
+            warnings.warn("raycast: " + clip_in_medium_message(sensor, cut), stacklevel=5)
+            return
         if sensor_medium is not None and escapes_to_zero(sensor_medium):
             # a heterogeneous one (the camera outside its shapes): the rays that miss them end in the medium
             for g in self._grids:

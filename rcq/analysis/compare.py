@@ -65,6 +65,7 @@ from rcq.analysis.stats import agreement
 from rcq.errors import OptionError
 from rcq.io import images as io
 from rcq.io.scene import load_scene_with, render
+from rcq.march.extent import clip_in_medium, sensor_position
 from rcq.volume.grid import undrawn_shapes
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
@@ -279,15 +280,17 @@ def _through(scene):
     return passes
 
 
-def _camera_rays(scene, sub: int | None = None):
-    """Camera rays of the first sensor, ``sub`` x ``sub`` a pixel, with the film's (W, H) and ``sub``."""
+def _camera_rays(scene, sub: int | None = None, corners: bool = False):
+    """Camera rays of the first sensor, ``sub`` x ``sub`` a pixel, with the film's (W, H) and ``sub``; ``corners``:
+    the rays through the corners of those probe cells instead, (H sub + 1) x (W sub + 1)."""
     s = scene.sensors()[0]
     W, H = (int(v) for v in s.film().crop_size())
     if sub is None:  # 4 x 4 rays a pixel, fewer for large films: at most about 2^22 rays in all
         sub = max(1, min(4, int(math.sqrt(2**22 / max(W * H, 1)))))
-    y, x = np.mgrid[0:H * sub, 0:W * sub]
-    pos = mi.Point2f(((x.ravel() + 0.5) / (W * sub)).astype(np.float32),
-                     ((y.ravel() + 0.5) / (H * sub)).astype(np.float32))
+    at = 0.0 if corners else 0.5
+    y, x = np.mgrid[0:H * sub + corners, 0:W * sub + corners]
+    pos = mi.Point2f(((x.ravel() + at) / (W * sub)).astype(np.float32),
+                     ((y.ravel() + at) / (H * sub)).astype(np.float32))
     ray, _ = s.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
     return ray, W, H, sub
 
@@ -335,6 +338,16 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
     current = mi.Int32(start)
     passes = _through(scene)
     live, escaped = mi.Bool(True), mi.Bool(False)
+    # the rays a far_clip ends in the sensor's medium (a surface beyond their maxt): escaped at maxt, which
+    # volpath renders 0 where the medium has has_spectral_extinction (clip_in_medium), a homogeneous one too
+    clipped = (current >= 0) & ~scene.ray_test(ray) & scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time,
+                                                                              ray.wavelengths))
+    # the rays the clips end in the sensor's medium (that far_clip, or a near_clip that starts them beyond its
+    # shape): never a crack between a mesh's triangles (_filter_reach's cracks), so kept however few, and found
+    # at the probe cells' corners too: the region such a clip cuts off can be a sliver along an edge of the film
+    # that no probe ray meets (7.6 % of an edge pixel's area, its 16 probe rays outside it: volpath 0.928 against
+    # raycast's 0.997 there, a FAIL)
+    by_clip = _clip_escapes(scene, sensor, ray, media[start] if start >= 0 else None)
     for _ in range(max_hits):
         if not dr.any(live):
             break
@@ -344,17 +357,47 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
         current = dr.select(live, next_medium(table, si, ray.d, current), current)
         ray = si.spawn_ray(ray.d)
         dr.eval(ray, live, current, escaped)
-    # volpath's 0: a heterogeneous medium that tracks spectral extinction, or a homogeneous (unbounded) one
+    # volpath's 0: a heterogeneous medium that tracks spectral extinction, or a homogeneous (unbounded) one; a
+    # ray ended by the far clip in a medium without has_spectral_extinction escapes at maxt and sees the sky
     zero = [m.is_homogeneous() or m.has_spectral_extinction() for m in media]
     biased = mi.Bool(False)
     for i, z in enumerate(zero):
         if z:
-            biased |= current == i
+            biased |= (current == i) & (~clipped | media[i].has_spectral_extinction())
     escaped &= biased
     which = np.unique(np.array(dr.select(escaped, current, -1)))
     names = [media[i].id() or f"medium {i}" for i in which if i >= 0]
-    hit = np.broadcast_to(np.array(escaped, bool), (H * sub * W * sub,)).reshape(H * sub, W * sub)
-    return _filter_reach(hit, sub, float(sensor.film().rfilter().radius())), names
+    n, radius = H * sub * W * sub, float(sensor.film().rfilter().radius())
+    hit = np.broadcast_to(np.array(escaped & ~by_clip, bool), (n,)).reshape(H * sub, W * sub)
+    cut = np.broadcast_to(np.array(by_clip, bool), (n,)).reshape(H * sub, W * sub)
+    if start >= 0:
+        corners, _, _, _ = _camera_rays(scene, sub, corners=True)
+        c = _clip_escapes(scene, sensor, corners, media[start])
+        c = np.broadcast_to(np.array(c, bool), ((H * sub + 1) * (W * sub + 1),)).reshape(H * sub + 1, W * sub + 1)
+        cut = cut | c[:-1, :-1] | c[1:, :-1] | c[:-1, 1:] | c[1:, 1:]
+        name = media[start].id() or f"medium {start}"
+        if cut.any() and name not in names:  # (found at the corners alone)
+            names = names + [name]
+    return _filter_reach(hit, sub, radius) | _filter_reach(cut, sub, radius, cracks=False), names
+
+
+def _clip_escapes(scene, sensor, ray, medium) -> mi.Bool:
+    """The camera rays ``ray`` that start in ``medium`` (the sensor's; None: none) and that the sensor's clips end
+    in it, which volpath renders 0 (:func:`rcq.march.extent.clip_in_medium`): a far_clip before their first
+    surface where one lies beyond it (with ``has_spectral_extinction``), a near_clip that starts them beyond the
+    first surface from the camera (its position; an orthographic film's plane) with none ahead (a medium that
+    :func:`~rcq.march.extent.escapes_to_zero`)."""
+    from rcq.march.extent import escapes_to_zero
+
+    p = sensor_position(sensor)
+    n = max(dr.width(ray.o), dr.width(ray.d))
+    if medium is None or p is None or not escapes_to_zero(medium):
+        return dr.zeros(mi.Bool, n)
+    ahead = scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time, ray.wavelengths))
+    out = (~scene.ray_test(ray) & ahead) if medium.has_spectral_extinction() else dr.zeros(mi.Bool, n)
+    o, d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
+    t = dr.dot(o - mi.Point3f(*(dr.opaque(mi.Float, float(c)) for c in p)), d)
+    return out | ((t > scene.ray_intersect(mi.Ray3f(o - t * d, d)).t) & ~ahead)
 
 
 def undrawn_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> tuple:
@@ -527,8 +570,14 @@ def box_filter_scene(scene, scene_path: str, defines: dict, res: int, independen
                    "pixels are left out); the speed rows render the scene's own filter")
 
 
-def escapes_line(n: int, of: int, names) -> str:
-    """What compare says of :func:`volpath_escapes`'s pixels."""
+def escapes_line(n: int, of: int, names, clip: dict | None = None, sensor=None) -> str:
+    """What compare says of :func:`volpath_escapes`'s pixels; ``clip``: the sensor's clipping plane that ends rays
+    in its medium (:func:`rcq.march.extent.clip_in_medium`), said as their cause (with ``sensor``)."""
+    if clip is not None:
+        from rcq.march.extent import clip_in_medium_message
+
+        return (f"NOTE: {n} of {of} pixels left out of the agreement, volpath's 0 where raycast shows the "
+                f"environment: {clip_in_medium_message(sensor, clip)}")
     return (f"NOTE: {n} of {of} pixels left out of the agreement: their camera rays leave the medium "
             f"{', '.join(map(repr, names))} without reaching a surface (the sensor's medium, rays that miss its "
             "shape; or a shape's exterior medium, rays leaving that shape), which volpath 3.9.1 renders 0 (a "
@@ -747,6 +796,9 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # its warning that raycast draws media only (shapes it does not draw) is said once: each raycast and
     # rcq_exact of the rows below, and the box-filter copy of the scene, would say it again (4 times before)
     warnings.filterwarnings("ignore", message=r"(raycast|rcq_exact) draws media only: ")
+    # and its warning of a clipping plane that ends rays in the sensor's medium: said in the NOTE of those pixels
+    warnings.filterwarnings("ignore", message=r"raycast: .* its (far_clip \(.*\) ends camera rays inside it|"
+                                              r"near_clip \(.*\) starts camera rays beyond)")
     f_ref = reference_rate(grids)  # 16, or 64 where a scattering volume is a few voxels across
     checked = {"samples_per_voxel": f_ref, "termination": 0.0, **own, **(raycast_options or {})}
     probe.renderer.options = probe.renderer.options.with_(**checked)
@@ -791,10 +843,12 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # under the scene's filter for the speed rows, which render the scene as it is
     escapes, escaped_media = volpath_escapes(agree_scene)
     escapes_own = escapes if agree_scene is scene else volpath_escapes(scene)[0]
+    clip_sensor = agree_scene.sensors()[0]
+    clip = clip_in_medium(agree_scene, clip_sensor) if escapes.any() else None
     if not (mask & ~escapes).any():  # the test would pass on the background alone
         raise OptionError(
             f"compare: every pixel that sees a medium is left out of the agreement, so nothing would be tested: "
-            f"{escapes_line(int(escapes.sum()), int(escapes.size), escaped_media)[6:]}"
+            f"{escapes_line(int(escapes.sum()), int(escapes.size), escaped_media, clip, clip_sensor)[6:]}"
             + "".join(f"; shape {sh.id()!r} names medium {sh.exterior_medium().id()!r} as its exterior: volpath "
                       "carries it on past the shape, where the rays meet no further surface (remove "
                       f"<ref id=\"{sh.exterior_medium().id()}\" name=\"exterior\"/> if the medium is inside "
@@ -856,7 +910,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     # a path at max_depth 2 scatters once, in one of the volumes: the largest of their bounds
     floor = sample_bound_image(agree_scene, grids) / (B_vp * spp_vp)  # per pixel: the light's distance to its rays
     if escapes.any():  # volpath's 0 there is its own (volpath_escapes): both sides set to 0, left out of the test
-        progress(escapes_line(int(escapes.sum()), int(escapes.size), escaped_media))
+        progress(escapes_line(int(escapes.sum()), int(escapes.size), escaped_media, clip, clip_sensor))
         result["volpath_escapes"] = {"pixels": int(escapes.sum()), "media": escaped_media}
         rc_t, vp_t = rc.copy(), vp.copy()
         rc_t[:, escapes], vp_t[:, escapes] = 0.0, 0.0

@@ -290,7 +290,10 @@ def point_inside_shape(scene, shape, p, box_to_local: np.ndarray | None = None) 
     if np.any(p <= lo) or np.any(p >= hi):
         return False
     ptr = mi.ShapePtr(shape)
-    ray = mi.Ray3f(mi.Point3f(*(float(c) for c in p)), dr.normalize(mi.Vector3f(0.5773, 0.5774, 0.5775)))
+    # the point opaque: as a literal it made a new kernel for each point (each pose of a camera moving in a
+    # medium, each of its rays' origins: about 0.1 s a frame of compilation in a fly-through)
+    ray = mi.Ray3f(mi.Point3f(*(dr.opaque(mi.Float, float(c)) for c in p)),
+                   dr.normalize(mi.Vector3f(0.5773, 0.5774, 0.5775)))
     for _ in range(256):
         si = scene.ray_intersect(ray)
         if not bool(si.is_valid()[0]):
@@ -334,6 +337,97 @@ def escapes_to_zero(medium) -> bool:
     0 there (``src/integrators/volpath.cpp``: ``tr / tr_pdf``, taken as 0); a homogeneous one is unbounded and
     absorbs the ray. With ``has_spectral_extinction=false`` the ray sees the environment, as raycast's do."""
     return medium is not None and (medium.is_homogeneous() or medium.has_spectral_extinction())
+
+
+def clip_in_medium(scene, sensor) -> dict | None:
+    """Where ``sensor``'s clipping planes make camera rays end in the medium it names as its ``medium``, the camera
+    being inside a shape that holds that medium (with an environment emitter: without one both renderers give
+    such a ray 0); else None. Read from its probe rays (the film's centre, four corners and a 9 x 9 grid):
+
+    * ``{"kind": "far", "far_clip", "share", "reach", "shape"}``: its ``far_clip`` ends rays inside the medium
+      before they meet a surface (none before ``maxt``, one beyond it); ``reach``, the distance from the camera to
+      the farthest corner of the shape's box, a far_clip that ends no ray in it. volpath (Mitsuba 3.9.1,
+      ``src/integrators/volpath.cpp``) ends such a ray in the medium: its tracking escapes at ``maxt`` with no
+      surface found (``si.t`` infinite), and with ``has_spectral_extinction`` (every medium's default,
+      homogeneous too) the throughput is multiplied by ``Medium::transmittance_eval_pdf``'s transmittance to that
+      missing surface over its pdf, 0/0, taken as 0: the pixel is black. raycast cuts the medium at the clip and
+      shows the environment through the cut (measured: a unit-extinction cube, camera 1.49 from its exit face,
+      far_clip 1.0: volpath 0.0000 in every pixel, raycast 0.3714, volpath with ``has_spectral_extinction=false``
+      0.3701, which escapes at ``maxt`` and sees the sky: not said then).
+    * ``{"kind": "near", "near_clip", "share", "below", "shape"}``: its ``near_clip`` starts rays beyond the
+      shape's surface with no surface ahead of them; ``below``, a near_clip that starts none there. volpath
+      starts them in the sensor's medium and they end in it, 0 (as above; a homogeneous medium is unbounded and
+      absorbs them, has_spectral_extinction or not: :func:`escapes_to_zero`); raycast, whose medium is inside the
+      shape, shows the environment (a camera 1.5 inside a cube, near_clip 2: volpath 0.0, raycast 1.0)."""
+    medium = sensor.get_medium() if sensor is not None else None
+    p = sensor_position(sensor)
+    if medium is None or p is None or not escapes_to_zero(medium) or scene.environment() is None:
+        return None
+    holders = [sh for sh in scene.shapes() if sh.is_medium_transition() and sh.interior_medium() is not None
+               and sh.interior_medium().ptr == medium.ptr]
+    inside = [sh for sh in holders if point_inside_shape(scene, sh, p)]
+    if not inside:
+        return None  # the camera outside the medium's shapes: camera_outside_medium's and the escapes' warnings
+    try:
+        grid = np.linspace(0.0, 1.0, 9)
+        u = [0.5, 0.0, 1.0, 0.0, 1.0] + list(np.repeat(grid, 9))
+        v = [0.5, 0.0, 0.0, 1.0, 1.0] + list(np.tile(grid, 9))
+        ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
+        n = len(u)
+        # where the ray would start without its near_clip: the camera (perspective), the film's plane (orthographic)
+        o, d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
+        s = dr.dot(o - mi.Point3f(*(dr.opaque(mi.Float, float(c)) for c in p)), d)  # (opaque: a camera
+        # that moves each frame would bake its position into a new kernel each frame)
+        t_first = scene.ray_intersect(mi.Ray3f(o - s * d, d)).t
+        ahead = scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time, ray.wavelengths))
+        before_maxt = scene.ray_test(ray)
+        dr.eval(s, t_first, ahead, before_maxt)  # one kernel (a camera moved each frame runs this each frame)
+        s, t_first = (np.broadcast_to(np.array(x, dtype=np.float64).ravel(), (n,)) for x in (s, t_first))
+        ahead, before_maxt = (np.broadcast_to(np.array(x, dtype=bool).ravel(), (n,)) for x in (ahead, before_maxt))
+    except Exception:  # noqa: BLE001 - a sensor plugin that samples no rays this way: nothing to say
+        return None
+    # the near plane past the first surface, nothing ahead (not a ray that slips through an edge of the shape's
+    # mesh from the camera on, which meets no surface at any length: the corner ray of a 60 degree view along a
+    # cube's edge, whose 0 in volpath has nothing to do with the clips)
+    past = (s > t_first) & ~ahead
+    if past.any():
+        near = float(sensor.near_clip()) if hasattr(sensor, "near_clip") else float("nan")
+        return {"kind": "near", "near_clip": near, "share": float(past.mean()), "shape": inside[0],
+                "below": float(np.min(t_first[past] * near / s[past]))}
+    cut = ~before_maxt & ahead & (s <= t_first)  # a surface beyond maxt, none before: the far clip's doing
+    if not cut.any() or not medium.has_spectral_extinction():
+        return None  # (without has_spectral_extinction volpath's ray escapes at maxt and sees the sky, as raycast's)
+    box = inside[0].bbox()
+    corners = np.array([[x, y, z] for x in (box.min.x, box.max.x) for y in (box.min.y, box.max.y)
+                        for z in (box.min.z, box.max.z)], dtype=np.float64)
+    far_clip = float(sensor.far_clip()) if hasattr(sensor, "far_clip") else float("nan")
+    return {"kind": "far", "far_clip": far_clip, "share": float(cut.mean()), "shape": inside[0],
+            "reach": float(np.max(np.linalg.norm(corners - p, axis=1)))}
+
+
+def clip_in_medium_message(sensor, cut: dict) -> str:
+    """The warning for :func:`clip_in_medium`'s ``cut``."""
+    medium, shape = sensor.get_medium(), cut["shape"]
+    who = f"sensor {sensor.id()!r}" if sensor.id() else "the sensor"
+    mid = repr(medium.id()) if medium.id() else "(no id)"
+    rays = f"{cut['share']:.0%} of the rays through the film's centre, corners and a 9 x 9 grid"
+    zero = ("path ends there and renders them 0 (Mitsuba 3.9.1: the transmittance to the missing surface over its "
+            "pdf, 0/0, with has_spectral_extinction, every medium's default")
+    if cut["kind"] == "near":
+        named = f"shape {shape.id()!r}" if shape.id() else "the medium's shape"
+        return (f"{who} is in the medium {mid} and its near_clip ({cut['near_clip']:g}) starts camera rays beyond "
+                f"the surface of {named}, with no surface ahead ({rays}): volpath starts them in the sensor's "
+                f"medium, and its {zero}; a homogeneous medium is unbounded and absorbs them), while raycast, whose "
+                f"medium is inside the shape, shows the environment; lower the sensor's near_clip below "
+                f"{cut['below'] * 0.99:.3g} (<float name=\"near_clip\" value=\"...\"/>)")
+    box = f"shape {shape.id()!r}'s box" if shape.id() else "the box of the medium's shape"
+    return (f"{who} is in the medium {mid} and its far_clip ({cut['far_clip']:g}) ends camera rays "
+            f"inside it, before they meet a surface ({rays}): volpath's {zero}), while raycast cuts the medium at "
+            f"the clip and shows the environment through it; raise the sensor's far_clip to "
+            f"{cut['reach'] * 1.01:.3g} or more (the farthest corner of {box} from the camera: "
+            "<float name=\"far_clip\" value=\"...\"/>), "
+            "or give the medium <boolean name=\"has_spectral_extinction\" value=\"false\"/>, with which volpath "
+            "shows the environment too")
 
 
 def unenclosed_exteriors(scene, media) -> list:
