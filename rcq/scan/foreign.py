@@ -77,12 +77,18 @@ def _numbers(line: str, where: str, what: str, width: int) -> np.ndarray:
 
 def _unique(rows: np.ndarray) -> np.ndarray:
     """Values made strictly increasing as Slicer makes them (``HigherAndUnique``: a repeated value, a step,
-    is nudged up), in float32 steps, the kernel's."""
+    is nudged up), in float32 steps, the kernel's: to the next float32 value the kernel tells apart, past the
+    subnormal numbers its backend flushes to 0 (a step at 0, two ParaView RGBPoints at 0, went to 1.4e-45,
+    which the kernel reads as 0: refused as two points at one float32 value the user never wrote)."""
     rows = rows.copy()
+    tiny = float(np.finfo(np.float32).tiny)
     for i in range(1, len(rows)):
         prev = rows[i - 1, 0]
         if rows[i, 0] <= prev:
-            rows[i, 0] = float(np.nextafter(np.float32(prev), np.float32(np.inf)))
+            up = float(np.nextafter(np.float32(prev), np.float32(np.inf)))
+            if 0.0 < abs(up) < tiny:  # a subnormal: the smallest normal above 0, or 0 itself above a negative
+                up = tiny if up > 0 else 0.0
+            rows[i, 0] = up
     return rows
 
 

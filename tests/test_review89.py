@@ -1,0 +1,61 @@
+"""Review 89: a volume-rendering researcher's own files through rcq's command line and Python API (a NIfTI,
+NRRD, .vol and .npy of their own, transfer functions from files a user writes, sweeps interrupted and resumed,
+rcq fit on their targets)."""
+
+import json
+
+import numpy as np
+
+import rcq.cli as cli
+
+TINY = float(np.finfo(np.float32).tiny)  # float32's smallest normal: the CPU backend flushes smaller ones to 0
+
+
+def _ct(tmp_path, name="ct.nii.gz"):
+    """A 20 x 16 x 12 int16 'CT' in HU (air -1000, an ellipsoid of 40 with a rod of 1000), 1 x 1.2 x 2 mm."""
+    import nibabel as nib
+
+    x, y, z = np.meshgrid(np.arange(20), np.arange(16), np.arange(12), indexing="ij")
+    hu = np.full(x.shape, -1000, np.int16)
+    r = ((x - 10) / 9) ** 2 + ((y - 8) / 7) ** 2 + ((z - 6) / 5) ** 2
+    hu[r < 1] = 40
+    hu[(r < 1) & ((y - 5) ** 2 + (z - 4) ** 2 < 4)] = 1000
+    path = tmp_path / name
+    nib.save(nib.Nifti1Image(hu, np.diag([1.0, 1.2, 2.0, 1.0])), str(path))
+    return path
+
+
+def _pv(tmp_path, preset: dict, name="pv.json"):
+    path = tmp_path / name
+    path.write_text(json.dumps([{"ColorSpace": "RGB", "Name": "mine", **preset}]), encoding="utf-8")
+    return path
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 1. transfer functions from files a user writes
+
+
+def test_a_paraview_step_at_zero_renders(tmp_path, capsys):
+    """A user's ParaView preset has a colour step at 0: two RGBPoints at x = 0 (-1000 black, 0 orange, 0 grey,
+    1000 white), as ParaView keeps them (AllowDuplicateScalars); ``rcq render ct.nii.gz --preset pv.json``.
+    Before: the second point was nudged up by one float32 step, from 0 to 1.4e-45, a subnormal the CPU backend
+    flushes to 0, and the render was refused: "control points 2 and 3 of 'tf_points' (values 0.0 and
+    1.40129846e-45) round to the same float32 value 0.0 ... merge the two points or move one" (points the user
+    never wrote; a step at 5 rendered). Now it goes to float32's smallest normal, 1.18e-38: every value is 0
+    or normal, strictly increasing, and the scan renders (exit 0)."""
+    from rcq.scan import foreign
+
+    pts = [-1000, 0, 0, 0, 0, 0.8, 0.4, 0.3, 0, 0.2, 0.4, 0.3, 1000, 1, 1, 1]
+    out = foreign.from_paraview([{"Name": "step", "RGBPoints": pts}], "pv.json")
+    xs = np.array([row[0] for row in out["tf"]["color"]])
+    assert xs.tolist() == [-1000.0, 0.0, TINY, 1000.0]
+    assert np.all((xs == 0) | (np.abs(xs) >= TINY)) and np.all(np.diff(xs.astype(np.float32)) > 0)
+    assert [row[1:] for row in out["tf"]["color"]][1:3] == [[0.8, 0.4, 0.3], [0.2, 0.4, 0.3]]  # the step kept
+    # a step just below 0: from -tiny the next value the kernel tells apart is 0 (not -1.4e-45)
+    out = foreign.from_paraview([{"Name": "neg", "RGBPoints": [-1, 0, 0, 0, -TINY, 1, 1, 1, -TINY, 0, 0, 1,
+                                                                1, 1, 1, 1]}], "pv.json")
+    assert [row[0] for row in out["tf"]["color"]] == [-1.0, -TINY, 0.0, 1.0]
+    ct, pv = _ct(tmp_path), _pv(tmp_path, {"RGBPoints": pts})
+    assert cli.main(["render", str(ct), "--preset", str(pv), "--res", "16", "-o", str(tmp_path / "x.png"),
+                     "-q"]) == 0, capsys.readouterr().err
+    assert (tmp_path / "x.png").is_file()
