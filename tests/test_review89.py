@@ -5,8 +5,10 @@ rcq fit on their targets)."""
 import json
 
 import numpy as np
+import pytest
 
 import rcq.cli as cli
+from rcq.errors import OptionError
 
 TINY = float(np.finfo(np.float32).tiny)  # float32's smallest normal: the CPU backend flushes smaller ones to 0
 
@@ -59,3 +61,46 @@ def test_a_paraview_step_at_zero_renders(tmp_path, capsys):
     assert cli.main(["render", str(ct), "--preset", str(pv), "--res", "16", "-o", str(tmp_path / "x.png"),
                      "-q"]) == 0, capsys.readouterr().err
     assert (tmp_path / "x.png").is_file()
+
+
+@pytest.mark.parametrize(("preset", "said"), [
+    ({"RGBPoints": [-1000, 0, 0, 0, 0, 0.8, 0.4, 0.3, 1000, 1, 1, 1], "Points": [-1000, 0, 0.5, 0, 0, 1.5, 0.5, 0,
+                                                                               1000, 0.9, 0.5, 0]},
+     "ParaView preset 'mine': 'Points' point 2 (x 0): its opacity must lie in [0, 1] (got 1.5)"),
+    ({"RGBPoints": [-1000, 0, 0, 0, 0, 1.8, 0.4, 0.3, 1000, 1, 1, 1]},
+     "ParaView preset 'mine': 'RGBPoints' point 2 (x 0): its colour must lie in [0, 1] (got 1.8, 0.4, 0.3)"),
+    ({"RGBPoints": [-1000, 0, 0, 0, float("nan"), 0.8, 0.4, 0.3, 1000, 1, 1, 1]},
+     "ParaView preset 'mine': 'RGBPoints' point 2 (nan, 0.8, 0.4, 0.3) holds a number that is not finite"),
+    ({"RGBPoints": [-1000, 0, 0, 0, 1000, 1, 1, 1], "Points": [-1000, 0, 0.5, 0, 1000, float("nan"), 0.5, 0]},
+     "ParaView preset 'mine': 'Points' point 2 (1000, nan, 0.5, 0) holds a number that is not finite"),
+])
+def test_a_paraview_preset_out_of_range_names_its_point_as_written(tmp_path, preset, said):
+    """A user's ParaView preset (JSON, as its Color Map Editor exports it) with an opacity of 1.5 in 'Points',
+    a colour 1.8 in 'RGBPoints', or a NaN value (``json.dumps`` writes NaN). Before: "transfer function: 'the
+    colours or opacities of 'opacity'' must lie in [0, 1] (got [[0.0], [1.5], [0.9]])" (the preset, its key
+    and its point unnamed, quotes inside quotes), the colour likewise, and the NaN at RGBPoints' point 2 as
+    "'color' must be finite (row 3: [nan, ...])" (row 3 of the sorted curve: NaN sorts last). Now the file,
+    the preset, its key and the point's number in the file, with the numbers at fault."""
+    from rcq.scan import presets
+
+    path = _pv(tmp_path, preset)
+    with pytest.raises(OptionError) as exc:
+        presets.load(str(path))
+    assert str(exc.value) == f"{path}: {said}"
+
+
+def test_a_colour_opacity_tf_out_of_range_names_its_row(tmp_path):
+    """A TF file of rcq's colour/opacity form, ``{"type": "color_opacity", "color": [...], "opacity": [[-1000,
+    0], [0, 1.1], [1000, 0.8]]}``, as ``--preset tf.json``. Before: "'the colours or opacities of 'opacity''
+    must lie in [0, 1] (got [[0.0], [1.1], [0.8]])". Now: "'opacity' row 2 (value 0): its opacity must lie in
+    [0, 1] (got 1.1)", and a colour likewise."""
+    from rcq.optics import transfer
+
+    with pytest.raises(OptionError, match=r"^transfer function: 'opacity' row 2 \(value 0\): its opacity must lie in "
+                                          r"\[0, 1\] \(got 1\.1\)$"):
+        transfer.from_json({"type": "color_opacity", "color": [[-1000, 0, 0, 0], [1000, 1, 1, 1]],
+                            "opacity": [[-1000, 0], [0, 1.1], [1000, 0.8]]})
+    with pytest.raises(OptionError, match=r"^transfer function: 'color' row 1 \(value -1000\): its colour must lie "
+                                          r"in \[0, 1\] \(got -0\.5, 0, 0\)$"):
+        transfer.from_json({"type": "color_opacity", "color": [[-1000, -0.5, 0, 0], [1000, 1, 1, 1]],
+                            "opacity": [[-1000, 0], [1000, 0.8]]})

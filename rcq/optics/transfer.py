@@ -558,7 +558,12 @@ def _curve(name: str, rows, width: int) -> np.ndarray:
                           f"value {arr[k + 1, 0]:g}, is not above row {k + 1}, value {arr[k, 0]:g}; got "
                           f"{arr[:, 0].tolist()})")
     check_float32_distinct(arr[:, 0], f"'{name}'")
-    _check_unit(f"the colours or opacities of '{name}'", arr[:, 1:])
+    out = np.flatnonzero(np.any((arr[:, 1:] < 0) | (arr[:, 1:] > 1), axis=1))
+    if out.size:  # the row as written (was "'the colours or opacities of 'opacity'' must lie in [0, 1]", all rows)
+        i = int(out[0])
+        what = "colour" if width == 4 else "opacity" if width == 2 else "values"
+        raise OptionError(f"transfer function: '{name}' row {i + 1} (value {arr[i, 0]:g}): its {what} must lie in "
+                          f"[0, 1] (got {', '.join(f'{v:g}' for v in arr[i, 1:])})")
     return arr
 
 

@@ -261,6 +261,17 @@ def from_paraview(obj, where: str, name: str | None = None) -> dict:
         raise OptionError(f"{where}: ParaView preset {name!r}: 'Points' must be x, opacity, midpoint, sharpness per "
                           f"point (got {op.size} numbers)")
     op = op.reshape(-1, 4)
+    # the points as the file has them, before they are sorted (a NaN sorted last was named as the last row of
+    # "'color'", an opacity of 1.5 as "'the colours or opacities of 'opacity'' must lie in [0, 1]")
+    for key, nodes, cols, what in (("RGBPoints", rgb, 4, "colour"), ("Points", op, 2, "opacity")):
+        for i, node in enumerate(nodes):
+            said = ", ".join(f"{v:g}" for v in node)
+            if not np.all(np.isfinite(node)):
+                raise OptionError(f"{where}: ParaView preset {name!r}: {key!r} point {i + 1} ({said}) holds a number "
+                                  "that is not finite")
+            if np.any((node[1:cols] < 0) | (node[1:cols] > 1)):
+                raise OptionError(f"{where}: ParaView preset {name!r}: {key!r} point {i + 1} (x {node[0]:g}): its "
+                                  f"{what} must lie in [0, 1] (got {', '.join(f'{v:g}' for v in node[1:cols])})")
     for i, (x, _, mid, sharp) in enumerate(op):
         _check_shape(i, f"{x:g}", mid, sharp, where, f"ParaView preset {name!r}: opacity")
     what = f"ParaView preset {name!r}"
