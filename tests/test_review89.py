@@ -104,3 +104,43 @@ def test_a_colour_opacity_tf_out_of_range_names_its_row(tmp_path):
                                           r"in \[0, 1\] \(got -0\.5, 0, 0\)$"):
         transfer.from_json({"type": "color_opacity", "color": [[-1000, -0.5, 0, 0], [1000, 1, 1, 1]],
                             "opacity": [[-1000, 0], [1000, 0.8]]})
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 2. rcq fit on a user's targets
+
+
+def test_fit_names_the_default_that_sizes_the_film_to_the_targets(tmp_path, capsys):
+    """A user renders a 24x24 target of the bundled demo and fits with ``rcq fit demo target.png -D res=16``
+    (the film 16x16), then the scene ``rcq scene`` wrote for their scan (film ``$width`` x ``$res``, width
+    defaulting to ``$res``) with a 20x12 target. Before: "fit: target.png is 24x24 pixels but the film is 16x16:
+    render the targets at the film's size or set the film's width and height" (the XML's film says ``$res``:
+    what to set was left to find). Now "... or give the film theirs: -D res=24", and for the scan's scene
+    "-D width=20 -D res=12", which then fits (exit 0); a square ``$res`` film and a 20x12 target: no flag to
+    give, the old words."""
+    from rcq.io.scene import film_size_flags
+    from rcq.scenes import path as scene_path
+
+    target = tmp_path / "target.png"
+    assert cli.main(["render", "demo", "-D", "res=24", "-o", str(target), "-q"]) == 0
+    capsys.readouterr()
+    assert cli.main(["fit", "demo", str(target), "-D", "res=16", "-o", str(tmp_path / "fit"), "--iterations", "1",
+                     "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().endswith("is 24x24 pixels but the film is 16x16: render the targets at the film's size or "
+                                "give the film theirs: -D res=24"), err
+    assert film_size_flags(scene_path("demo.xml"), 20, 12) is None  # $res x $res: square only
+
+    ct = _ct(tmp_path)
+    xml = tmp_path / "mine" / "ct.xml"
+    assert cli.main(["scene", str(ct), "-o", str(xml), "--res", "16"]) == 0
+    assert film_size_flags(str(xml), 20, 12) == "-D width=20 -D res=12"
+    assert film_size_flags(str(xml), 24, 24) == "-D res=24"
+    wide = tmp_path / "wide.exr"
+    assert cli.main(["render", str(xml), "-D", "width=20", "-D", "res=12", "-o", str(wide), "-q"]) == 0
+    capsys.readouterr()
+    assert cli.main(["fit", str(xml), str(wide), "-o", str(tmp_path / "fit2"), "--iterations", "1", "-q"]) == 2
+    assert "is 20x12 pixels but the film is 16x16: render the targets at the film's size or give the film theirs: " \
+           "-D width=20 -D res=12" in capsys.readouterr().err
+    assert cli.main(["fit", str(xml), str(wide), "-D", "width=20", "-D", "res=12", "-o", str(tmp_path / "fit2"),
+                     "--iterations", "1", "-q"]) == 0, capsys.readouterr().err

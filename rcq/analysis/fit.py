@@ -110,14 +110,16 @@ def image_size(sensor) -> tuple[int, int]:
     return int(w), int(h)
 
 
-def read_targets(paths, sensors, black_background: bool = False) -> list[np.ndarray]:
+def read_targets(paths, sensors, black_background: bool = False, resize=None) -> list[np.ndarray]:
     """Target images (EXR, or PNG/JPEG taken as sRGB and made linear), one per sensor, checked.
 
     An alpha below 1 (a cut-out target) is the image over black: an EXR's colour is premultiplied by
     its alpha (OpenEXR's convention, Mitsuba's ``rgba`` films), a PNG's straight colour is multiplied by
     it. That is the render only where the scene's background is black (``black_background``: no
     environment emitter); else such a target is refused. An EXR whose A is raycast's opacity AOV (rcq
-    render marks it, :data:`rcq.io.images.OPACITY_ATTRIBUTE`) is over the scene's background already."""
+    render marks it, :data:`rcq.io.images.OPACITY_ATTRIBUTE`) is over the scene's background already.
+    ``resize(width, height)``: the flags that give the film a target's size (e.g. ``-D res=128``), said where a
+    target's size is not the film's; None: none said."""
     from rcq.io import images as io
 
     paths = list(paths)
@@ -145,7 +147,7 @@ def read_targets(paths, sensors, black_background: bool = False) -> list[np.ndar
             img = _read_srgb(p, black_background)
         else:
             raise OptionError(f"fit: target image {p!r}: give an .exr, .png or .jpg file")
-        out.append(check_target(img, s, p))
+        out.append(check_target(img, s, p, resize))
     return out
 
 
@@ -314,7 +316,7 @@ def _read_srgb(path: str, black_background: bool = False) -> np.ndarray:
     return (lin * over).astype(np.float32)
 
 
-def check_target(img, sensor, name: str = "target") -> np.ndarray:
+def check_target(img, sensor, name: str = "target", resize=None) -> np.ndarray:
     """A target image as the fit compares it: (H, W, 3) linear R, G, B, or (H, W, 1) Y where the image is
     grey (two dimensions, or one or two channels: Y and its alpha) or the sensor's film is a luminance
     film (an RGB target is then taken to its luminance, :data:`LUMINANCE`); checked against the film's
@@ -334,8 +336,10 @@ def check_target(img, sensor, name: str = "target") -> np.ndarray:
     w, h = image_size(sensor)
     if a.shape[:2] != (h, w):
         crop = " (its crop window)" if (w, h) != film_size(sensor) else ""
+        flags = resize(a.shape[1], a.shape[0]) if resize is not None and not crop else None
         raise OptionError(f"fit: {name} is {a.shape[1]}x{a.shape[0]} pixels but the film{crop} is {w}x{h}: "
-                          "render the targets at the film's size or set the film's width and height")
+                          "render the targets at the film's size or "
+                          + (f"give the film theirs: {flags}" if flags else "set the film's width and height"))
     a = a[..., :1] if a.shape[2] < 3 else a[..., :3]
     if not np.all(np.isfinite(a)):
         raise OptionError(f"fit: {name} holds NaN or infinite pixels")
@@ -844,7 +848,11 @@ def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = N
         sensors = sensors_from_poses(pose_list, scene.sensors()[0])
     else:
         sensors = list(scene.sensors())
-    targets = read_targets(target_paths, sensors, black_background=scene.environment() is None)
+    from rcq.io.scene import film_size_flags
+
+    # the scene's film sized through its defaults (demo's $res): the -D that fits the targets, named in a refusal
+    resize = (lambda w, h: film_size_flags(scene_path, w, h)) if poses or len(sensors) == 1 else None
+    targets = read_targets(target_paths, sensors, black_background=scene.environment() is None, resize=resize)
     _check_outputs(output, scene_path, defines or {}, target_paths, poses, raycast_options)
     if entries is not None:
         integ.set_options(tf_points="; ".join(" ".join(f"{x:.9g}" for x in row)

@@ -513,6 +513,31 @@ def _film_side_values(path: str):
     return ints.get("width"), ints.get("height")
 
 
+def film_size_flags(path: str, width: int, height: int) -> str | None:
+    """The ``-D`` flags that make the scene's film ``width`` x ``height`` pixels where its XML writes the film's
+    sides as defaults (``$res`` x ``$res``: the bundled scenes; ``$width`` x ``$res``, ``width`` defaulting to
+    ``$res``: rcq scene's), e.g. ``-D res=128``; None where it does not (numbers, a crop window) or such a film
+    cannot take that size (a ``$res`` x ``$res`` film is square)."""
+    import re
+
+    sides = _film_side_values(path)
+    if sides is None or len(sides) != 2 or not all(isinstance(v, str) for v in sides):
+        return None
+    names = [re.fullmatch(r"\s*\$(\w+)\s*", v) for v in sides]
+    if not all(names):
+        return None
+    wn, hn = (m.group(1) for m in names)
+    defaults = scene_parameters(path)
+    if wn not in defaults or hn not in defaults:
+        return None
+    follows = wn == hn or (defaults.get(wn) or "").strip() == f"${hn}"  # the width is the height's default
+    if follows and width == height:
+        return f"-D {hn}={height}"
+    if wn == hn:
+        return None
+    return f"-D {wn}={width} -D {hn}={height}"
+
+
 def _xml_text(path: str) -> str:
     import xml.etree.ElementTree as ET
 
