@@ -144,3 +144,50 @@ def test_fit_names_the_default_that_sizes_the_film_to_the_targets(tmp_path, caps
            "-D width=20 -D res=12" in capsys.readouterr().err
     assert cli.main(["fit", str(xml), str(wide), "-D", "width=20", "-D", "res=12", "-o", str(tmp_path / "fit2"),
                      "--iterations", "1", "-q"]) == 0, capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 3. a user's own scans
+
+
+def test_a_nifti_without_orientation_is_warned_of(tmp_path):
+    """A user saves an array as NIfTI without an affine, ``nib.save(nib.Nifti1Image(data, None), 'ct.nii.gz')``
+    (qform_code and sform_code 0, pixdim 0.8 x 1.2 x 2.5 mm), and renders its anterior view. rcq places it by
+    nibabel's affine, diag(-0.8, 1.2, 2.5) (x along -i, y along +j); ITK's reader, which 3D Slicer uses, gives
+    it LPS axes (measured here: direction identity in LPS, RAS y along -j): the two disagree about front and
+    back. Before: nothing said. Now a warning that the file holds no orientation, what rcq assumed, that
+    Slicer's differs, and how to write one; a file with a qform (code 1) or an sform (nibabel's default with
+    an affine) says nothing."""
+    import warnings
+
+    import nibabel as nib
+    import SimpleITK as sitk
+
+    from rcq.io.readers import read_scan
+
+    data = np.arange(6 * 5 * 4, dtype=np.int16).reshape(6, 5, 4)
+    img = nib.Nifti1Image(data, None)
+    img.header.set_zooms((0.8, 1.2, 2.5))
+    bare = tmp_path / "bare.nii.gz"
+    nib.save(img, str(bare))
+    assert int(nib.load(str(bare)).header["qform_code"]) == int(nib.load(str(bare)).header["sform_code"]) == 0
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        scan = read_scan(str(bare))
+    text = [str(w.message) for w in said]
+    assert any("its header gives no orientation (qform_code and sform_code are 0)" in t and "ITK's reader (3D "
+               "Slicer's) takes +j as posterior" in t and "img.set_qform(affine, code=1)" in t for t in text), text
+    # what the warning says of each reader (the twins: nibabel's affine, ITK's direction in LPS)
+    np.testing.assert_allclose(scan.direction, np.diag([-1.0, 1.0, 1.0]), atol=1e-12)
+    np.testing.assert_allclose(scan.spacing, [0.8, 1.2, 2.5], rtol=1e-6)
+    itk_ras = np.diag([-1.0, -1.0, 1.0]) @ np.array(sitk.ReadImage(str(bare)).GetDirection()).reshape(3, 3)
+    np.testing.assert_allclose(itk_ras, np.diag([-1.0, -1.0, 1.0]), atol=1e-12)  # y: -j, against nibabel's +j
+    for name, q, s in (("q.nii.gz", 1, 0), ("s.nii.gz", 0, 2), ("both.nii.gz", 1, 2)):
+        img = nib.Nifti1Image(data, None)
+        img.set_qform(np.diag([0.8, 1.2, 2.5, 1.0]), code=q)
+        img.set_sform(np.diag([0.8, 1.2, 2.5, 1.0]), code=s)
+        nib.save(img, str(tmp_path / name))
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            read_scan(str(tmp_path / name))
+        assert not [w for w in said if "orientation" in str(w.message)], name
