@@ -191,3 +191,38 @@ def test_a_nifti_without_orientation_is_warned_of(tmp_path):
             warnings.simplefilter("always")
             read_scan(str(tmp_path / name))
         assert not [w for w in said if "orientation" in str(w.message)], name
+
+
+def _nhdr(folder, stem: str, data_file: str, raw: bytes, encoding: str):
+    """A detached NRRD header ``stem.nhdr`` for a 5 x 4 x 3 int16 volume, naming ``data_file`` (written beside
+    it), as teem's unu and 3D Slicer write them."""
+    (folder / data_file).write_bytes(raw)
+    head = ("NRRD0004\ntype: short\ndimension: 3\nspace: left-posterior-superior\nsizes: 5 4 3\n"
+            "space directions: (0.8,0,0) (0,1.2,0) (0,0,2.5)\nspace origin: (0,0,0)\nendian: little\n"
+            f"encoding: {encoding}\ndata file: {data_file}\n\n")
+    path = folder / f"{stem}.nhdr"
+    path.write_bytes(head.encode("utf-8"))
+    return path
+
+
+def test_a_gzipped_nrrd_data_file_is_read_through_its_header(tmp_path):
+    """A user's NRRD as Slicer saves it compressed, ``ct.nhdr`` with ``encoding: gzip`` and ``data file:
+    ct.raw.gz``, and they give the voxels' file: ``rcq render ct.raw.gz``. Before: "scan 'ct.raw.gz': not a known
+    format; it is gzip-compressed: name it by what it holds (e.g. scan.nii.gz) or decompress it" (a plain
+    ``ct.raw`` beside its ``.nhdr`` was and is read through the header). Now read through the header that names
+    it: the voxels and spacing the header's; a ``.raw.gz`` that no header names is refused as before."""
+    import gzip
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import is_scan, read_scan
+
+    vox = np.arange(60, dtype="<i2").reshape(3, 4, 5)  # (z, y, x): x fastest on disk
+    _nhdr(tmp_path, "ct", "ct.raw.gz", gzip.compress(vox.tobytes()), "gzip")
+    assert is_scan(str(tmp_path / "ct.raw.gz"))
+    scan = read_scan(str(tmp_path / "ct.raw.gz"))
+    np.testing.assert_array_equal(scan.data, vox)
+    np.testing.assert_allclose(scan.spacing, [0.8, 1.2, 2.5])
+    assert scan.format == "nhdr"
+    (tmp_path / "other.raw.gz").write_bytes(gzip.compress(vox.tobytes()))
+    with pytest.raises(SceneError, match="gzip-compressed"):
+        read_scan(str(tmp_path / "other.raw.gz"))

@@ -1906,14 +1906,19 @@ def is_scan(path: str) -> bool:
     path = _vtk_array(path)[0]
     low = path.lower()
     return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS) or _dicom_by_content(path) \
-        or _pair_header(path) is not None or (low.endswith(".zraw") and _raw_header(path) is not None)
+        or _pair_header(path) is not None or (low.endswith(_PACKED_RAW) and _raw_header(path) is not None)
+
+
+#: compressed voxels a detached header names: MetaImage's ``.zraw`` (SimpleITK's), NRRD's ``.raw.gz`` (teem's unu
+#: and 3D Slicer's gzip encoding: before, "not a known format; it is gzip-compressed: name it by what it holds")
+_PACKED_RAW = (".zraw", ".raw.gz")
 
 
 def _raw_header(path: str) -> str | None:
     """A detached MetaImage (``.mhd``) or NRRD (``.nhdr``) header in the folder of the raw file ``path`` (or
-    MetaImage's compressed ``.zraw``, as SimpleITK writes it) that names it as its one data file
-    (``ElementDataFile = ct.raw``, ``data file: ct.raw``): the one of the same name first; None where none
-    does (a raw file then needs its shape and dtype)."""
+    MetaImage's compressed ``.zraw``, as SimpleITK writes it, or NRRD's gzipped ``.raw.gz``) that names it as its
+    one data file (``ElementDataFile = ct.raw``, ``data file: ct.raw``): the one of the same name first; None
+    where none does (a raw file then needs its shape and dtype)."""
     folder, name = os.path.split(os.path.abspath(path))
     stem = os.path.splitext(name)[0]
     try:
@@ -1976,7 +1981,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
     if shape is None and dtype is None and _pair_header(path):  # the voxels of a NIfTI pair (SPM's .hdr/.img)
         path = _pair_header(path)
         low = path.lower()
-    if shape is None and dtype is None and low.endswith(RAW_EXTENSIONS + (".zraw",)) and _raw_header(path):
+    if shape is None and dtype is None and low.endswith(RAW_EXTENSIONS + _PACKED_RAW) and _raw_header(path):
         path = _raw_header(path)  # the voxels of a MetaImage or NRRD: read through the header that names them
         low = path.lower()
     if low.endswith((".pvd", ".vtm")):  # ParaView's time series or multiblock file: the one .vti it names
