@@ -226,3 +226,28 @@ def test_a_gzipped_nrrd_data_file_is_read_through_its_header(tmp_path):
     (tmp_path / "other.raw.gz").write_bytes(gzip.compress(vox.tobytes()))
     with pytest.raises(SceneError, match="gzip-compressed"):
         read_scan(str(tmp_path / "other.raw.gz"))
+
+
+@pytest.mark.parametrize("header", ["nrrd", "mhd"])
+def test_a_detached_header_naming_a_non_ascii_data_file_is_read(tmp_path, header):
+    """A user's scan of patient Müller, saved detached: ``müller.nhdr`` with ``data file: müller.raw`` (or a
+    MetaImage ``müller.mhd`` with ``ElementDataFile = müller.raw``), the name in UTF-8 as the file system has
+    it. ``rcq render müller.nhdr``. Before: "scan 'müller.nhdr' names its data file 'mÃ¼ller.raw', which does
+    not exist (looked for '.../mÃ¼ller.raw')" (the header read as latin-1), though ITK reads the file; and
+    ``rcq render müller.raw`` found no header naming it ("raw voxels ... need their layout"). Now both are
+    read, the voxels the file's."""
+    from rcq.io.readers import read_scan
+
+    vox = np.arange(60, dtype="<i2").reshape(3, 4, 5)
+    if header == "nrrd":
+        path = _nhdr(tmp_path, "müller", "müller.raw", vox.tobytes(), "raw")
+    else:
+        (tmp_path / "müller.raw").write_bytes(vox.tobytes())
+        path = tmp_path / "müller.mhd"
+        path.write_bytes("ObjectType = Image\nNDims = 3\nDimSize = 5 4 3\nElementType = MET_SHORT\n"
+                         "ElementSpacing = 0.8 1.2 2.5\nElementByteOrderMSB = False\n"
+                         "ElementDataFile = müller.raw\n".encode("utf-8"))
+    for given in (path, tmp_path / "müller.raw"):
+        scan = read_scan(str(given))
+        np.testing.assert_array_equal(scan.data, vox)
+        np.testing.assert_allclose(scan.spacing, [0.8, 1.2, 2.5])

@@ -1793,11 +1793,12 @@ def _check_data_file(path: str) -> None:
         key = re.compile(r"^\s*data ?file\s*:\s*(.+?)\s*$", re.M | re.I)
     else:
         return
-    with open(path, "rb") as fh:
-        text = fh.read(1 << 16).decode("latin-1")
+    with open(path, "rb") as fh:  # the names as the file system has them (UTF-8; latin-1 made "ü" two letters:
+        head = fh.read(1 << 16)    # a header naming 'nü.raw' beside it was refused as naming 'nÃ¼.raw')
+        text = os.fsdecode(head)
         m = key.search(text)
-        if m and m.group(1).upper().startswith("LIST") and len(text) == 1 << 16:  # a long list: all its names
-            text += fh.read(64 << 20).decode("latin-1")
+        if m and m.group(1).upper().startswith("LIST") and len(head) == 1 << 16:  # a long list: all its names
+            text = os.fsdecode(head + fh.read(64 << 20))
     name = m.group(1) if m else ""
     if name.upper().startswith("LIST"):
         names = [line.strip() for line in text[m.end():].splitlines() if line.strip()]
@@ -1930,7 +1931,8 @@ def _raw_header(path: str) -> str | None:
     for header in headers[:200]:
         try:
             with open(os.path.join(folder, header), "rb") as fh:
-                m = key.search(fh.read(1 << 16).decode("latin-1"))
+                # as the file system names files (UTF-8, undecodable bytes kept): a name in latin-1 missed "ü"
+                m = key.search(os.fsdecode(fh.read(1 << 16)))
         except OSError:
             continue
         if m and os.path.normcase(os.path.join(folder, m.group(1))) == os.path.normcase(os.path.join(folder, name)):
