@@ -586,6 +586,8 @@ class RaycastOptions:
                                   "object as 'tf'; set them on the object")
             return kind
         if kind not in TF_KINDS and not kind.endswith(".json"):
+            if kind.lower().endswith(transfer.TABLE_SUFFIXES):
+                raise OptionError(transfer.table_hint(kind, "raycast: 'tf' ="))
             raise _fail("tf", "one of " + ", ".join(map(repr, TF_KINDS)) + " or a .json file", kind)
         used = _TF_PARAMS.get(kind, ())
         stray = sorted((given & set(_TF_NAMES)) - set(used))

@@ -106,6 +106,30 @@ def test_a_colour_opacity_tf_out_of_range_names_its_row(tmp_path):
                             "opacity": [[-1000, 0], [1000, 0.8]]})
 
 
+def test_a_tf_table_from_a_spreadsheet_is_refused_saying_what_is_read(tmp_path, capsys):
+    """A user writes their TF as a spreadsheet's CSV (``value,r,g,b,a`` and three rows) and renders a scan with
+    ``--preset tf.csv`` and a scene with ``--raycast tf=tf.csv``. Before: "preset file 'tf.csv' is not valid
+    JSON: Expecting value: line 1 column 1 (char 0)" (what rcq does read left unsaid), and "raycast: 'tf' must
+    be one of 'none', 'linear', 'window', 'levoy' or a .json file". Now both say that a table is not a TF file
+    rcq reads, the JSON form to write its rows in, and the inline tf_points form for each command, which
+    renders the same rows (exit 0)."""
+    table = tmp_path / "tf.csv"
+    table.write_text("value,r,g,b,a\n-1000,0,0,0,0\n0,0.8,0.4,0.3,0.02\n1000,1,1,1,0.9\n", encoding="utf-8")
+    ct = _ct(tmp_path)
+    assert cli.main(["render", str(ct), "--preset", str(table), "--res", "16", "-o", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert f"rcq: error: preset file {str(table)!r} is a table (.csv), which rcq does not read as a transfer " \
+           "function: write its rows as a JSON TF, {\"type\": \"linear\", \"points\": [[value, r, g, b, alpha], " \
+           "...]}" in err and err.strip().endswith("--raycast tf=linear --raycast 'tf_points=value r g b alpha; ...'")
+    assert cli.main(["render", "demo", "-D", "res=8", "--raycast", f"tf={table}", "-o", str(tmp_path / "y.png")]) == 2
+    err = capsys.readouterr().err
+    assert f"rcq: error: raycast: 'tf' = {str(table)!r} is a table (.csv)" in err
+    assert err.strip().endswith('tf=linear with tf_points="value r g b alpha; ..."'), err
+    # the inline form the refusal gives renders the table's rows over the preset's TF
+    assert cli.main(["render", str(ct), "--res", "16", "-o", str(tmp_path / "z.png"), "-q", "--raycast", "tf=linear",
+                     "--raycast", "tf_points=-1000 0 0 0 0; 0 0.8 0.4 0.3 0.02; 1000 1 1 1 0.9"]) == 0
+
+
 # ---------------------------------------------------------------------------------------------------------
 # 2. rcq fit on a user's targets
 

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -751,8 +752,24 @@ def from_json(obj: dict) -> TransferFunction:
     raise OptionError(f"transfer function 'type' must be one of {kinds} (got {kind!r})")
 
 
+#: a table of control points a user writes from a spreadsheet or a script: no TF format rcq (or VTK, ParaView,
+#: Slicer) reads, said as such with the forms that are (was "is not valid JSON: Expecting value: line 1 column 1")
+TABLE_SUFFIXES = (".csv", ".tsv", ".txt")
+
+
+def table_hint(path: str, what: str, inline: str = 'tf=linear with tf_points="value r g b alpha; ..."') -> str:
+    """The refusal of a table of control points (``tf.csv``) as a TF file, ``what`` the parameter, ``inline``
+    how to give its rows instead."""
+    return (f"{what} {path!r} is a table ({os.path.splitext(path)[1]}), which rcq does not read as a transfer "
+            "function: write its rows as a JSON TF, {\"type\": \"linear\", \"points\": [[value, r, g, b, alpha], "
+            "...]} (or a color_opacity, colormap or window_level one, README 'Your own data'), or give them inline: "
+            + inline)
+
+
 def load(path: str) -> TransferFunction:
     """Read a TF from a JSON file."""
+    if path.lower().endswith(TABLE_SUFFIXES):
+        raise OptionError(table_hint(path, "transfer-function file 'tf' ="))
     if path.lower().endswith(".vp"):
         raise OptionError(f"transfer-function file 'tf' = {path!r} is a 3D Slicer volume property (.vp), which rcq "
                           "render --preset reads for a scan; for a scene, write one with it: rcq scene SCAN "

@@ -264,6 +264,9 @@ def _named(name_or_path: str) -> Preset:
     """A preset file (rcq's JSON, 3D Slicer's, ParaView's) or a bundled preset by name (:func:`load`)."""
     if name_or_path.lower().endswith(foreign.SUFFIXES) or foreign.split_name(name_or_path)[1] is not None:
         return from_json(foreign.read(name_or_path), where=name_or_path)  # 3D Slicer's and ParaView's files
+    if name_or_path.lower().endswith(transfer.TABLE_SUFFIXES):
+        raise OptionError(transfer.table_hint(name_or_path, "preset file", "--raycast tf=linear --raycast "
+                                              "'tf_points=value r g b alpha; ...'"))
     if name_or_path.endswith(".json") or os.sep in name_or_path:
         obj = read_json(name_or_path, "preset file")
         if foreign.is_foreign(obj):  # a ParaView preset file, a Slicer JSON volume property
