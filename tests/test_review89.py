@@ -130,6 +130,26 @@ def test_a_tf_table_from_a_spreadsheet_is_refused_saying_what_is_read(tmp_path, 
                      "--raycast", "tf_points=-1000 0 0 0 0; 0 0.8 0.4 0.3 0.02; 1000 1 1 1 0.9"]) == 0
 
 
+def test_a_linear_tf_row_of_four_numbers_is_named(tmp_path):
+    """A user's linear TF file leaves the red out of its second row: ``"points": [[-1000, 0, 0, 0, 0], [0, 0.8,
+    0.4, 0.02], [1000, 1, 1, 1, 0.9]]``. Before: "transfer function: 'points' must be numbers: setting an array
+    element with a sequence. The requested array has an inhomogeneous shape after 1 dimensions. The detected
+    shape was (3,) + inhomogeneous part." (NumPy's words). Now: "'points' row 2 ([0, 0.8, 0.4, 0.02]) has 4
+    numbers; each row is 5: value r g b alpha"; a word in a row ("red") names its row too. Every row short
+    (shape (3, 4)) keeps its message."""
+    from rcq.optics import transfer
+
+    with pytest.raises(OptionError, match=r"^transfer function: 'points' row 2 \(\[0, 0\.8, 0\.4, 0\.02\]\) has 4 "
+                                          r"numbers; each row is 5: value r g b alpha$"):
+        transfer.from_json({"type": "linear", "points": [[-1000, 0, 0, 0, 0], [0, 0.8, 0.4, 0.02],
+                                                      [1000, 1, 1, 1, .9]]})
+    with pytest.raises(OptionError, match=r"^transfer function: 'points' row 2 \(\[0, 'red', 0\.4, 0\.3, 0\.02\]\) "
+                                          r"must be 5 numbers \(value r g b alpha\)$"):
+        transfer.from_json({"type": "linear", "points": [[-1000, 0, 0, 0, 0], [0, "red", 0.4, 0.3, 0.02]]})
+    with pytest.raises(OptionError, match=r"got shape \(3, 4\)"):
+        transfer.from_json({"type": "linear", "points": [[-1000, 0, 0, 0], [0, 0.8, 0.4, 0.02], [1000, 1, 1, 0.9]]})
+
+
 # ---------------------------------------------------------------------------------------------------------
 # 2. rcq fit on a user's targets
 

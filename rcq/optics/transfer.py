@@ -187,6 +187,17 @@ class LinearTF:
         try:
             pts = np.array(self.points, dtype=np.float64)
         except (TypeError, ValueError) as exc:
+            rows = self.points if isinstance(self.points, (list, tuple)) else None
+            for i, row in enumerate(rows or ()):  # a row of another length, or a string in one: named (was NumPy's
+                # "setting an array element with a sequence. The requested array has an inhomogeneous shape ...")
+                try:
+                    vals = np.array(row, dtype=np.float64)
+                except (TypeError, ValueError):
+                    raise OptionError(f"transfer function: 'points' row {i + 1} ({row!r}) must be 5 numbers (value "
+                                      "r g b alpha)") from None
+                if vals.shape != (5,):
+                    raise OptionError(f"transfer function: 'points' row {i + 1} ({row!r}) has {vals.size} numbers; "
+                                      "each row is 5: value r g b alpha") from None
             raise OptionError(f"transfer function: 'points' must be numbers: {exc}") from None
         if pts.ndim != 2 or pts.shape[1] != 5 or pts.shape[0] < 1:
             raise OptionError(
