@@ -77,7 +77,7 @@ def test_a_sweep_into_a_folder_holding_a_rendered_image_is_not_refused(tmp_path,
     (theirs / "f-1.exr").write_bytes(before["demo.exr"])  # an image of their own under a name the sweep writes
     capsys.readouterr()
     assert main(sweep + [str(theirs)]) == 2
-    assert "holds a sweep of" in capsys.readouterr().err
+    assert "holds files of a sweep's names (f-1.exr)" in capsys.readouterr().err  # (review89: named)
     assert sorted(p.name for p in theirs.iterdir()) == ["f-1.exr"]
     assert (theirs / "f-1.exr").read_bytes() == before["demo.exr"]
 

@@ -295,3 +295,31 @@ def test_a_detached_header_naming_a_non_ascii_data_file_is_read(tmp_path, header
         scan = read_scan(str(given))
         np.testing.assert_array_equal(scan.data, vox)
         np.testing.assert_allclose(scan.spacing, [0.8, 1.2, 2.5])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 4. sweeps into a user's folders
+
+
+def test_a_sweep_into_a_folder_of_the_users_own_tables_names_them(tmp_path, capsys):
+    """A user points a sweep at their analysis folder, which holds their own ``results.csv`` and
+    ``results.json`` (no rcq sweep ever ran there) and a picture named ``samples_per_voxel-1.png``:
+    ``rcq sweep iso --param samples_per_voxel=1,2 -o analysis``. Before: "sweep: 'analysis' holds a sweep of
+    (an unrecorded scene), not of .../iso.xml; choose another folder or pass --fresh to replace it" (no sweep
+    is there, and which files were meant was left to guess). Now: "has no sweep.json but holds files of a
+    sweep's names (results.csv, results.json, samples_per_voxel-1.png), which this sweep would overwrite", and
+    what --fresh does; nothing in the folder changes. A folder holding an earlier sweep's records without their
+    keys keeps the old words (tests/test_sweep_keys.py)."""
+    folder = tmp_path / "analysis"
+    folder.mkdir()
+    mine = {"results.csv": b"subject,score\n1,0.5\n", "results.json": b'{"mine": 1}', "notes.txt": b"x",
+            "samples_per_voxel-1.png": b"\x89PNG not really"}
+    for name, data in mine.items():
+        (folder / name).write_bytes(data)
+    rc = cli.main(["sweep", "iso", "--param", "samples_per_voxel=1,2", "-D", "res=8", "-o", str(folder), "-q"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert f"rcq: error: sweep: {str(folder)!r} has no sweep.json but holds files of a sweep's names (results.csv, " \
+           "results.json, samples_per_voxel-1.png), which this sweep would overwrite; choose another folder, or " \
+           "pass --fresh" in err, err
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == mine

@@ -599,6 +599,15 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
             if held == here and progress is not None and write:
                 progress(f"{out_dir} has no {MANIFEST}, but its records are of {os.path.basename(here)} as it is "
                          "now (the same content): taken as its sweep")
+        claim = sorted(n for n in os.listdir(out_dir) if _a_sweeps(out_dir, n, stems)) \
+            if held == "(an unrecorded scene)" and not fresh else []
+        if claim and not [n for n in claim if n.endswith(".json") and n != "results.json"]:
+            # no record at all, only files of a sweep's names: named (was "holds a sweep of (an unrecorded scene)"
+            # of a folder of the user's own results.csv and images)
+            shown = ", ".join(claim[:6]) + (f" and {len(claim) - 6} more" if len(claim) > 6 else "")
+            raise OptionError(f"sweep: {out_dir!r} has no {MANIFEST} but holds files of a sweep's names ({shown}), "
+                              "which this sweep would overwrite; choose another folder, or pass --fresh to take it "
+                              "over (it removes a sweep's tables and recorded images, and overwrites the rest)")
         if held is not None and held != here:
             if not fresh:
                 raise OptionError(f"sweep: {out_dir!r} holds a sweep of {held}, not of {here}; "
