@@ -323,3 +323,35 @@ def test_a_sweep_into_a_folder_of_the_users_own_tables_names_them(tmp_path, caps
            "results.json, samples_per_voxel-1.png), which this sweep would overwrite; choose another folder, or " \
            "pass --fresh" in err, err
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == mine
+
+
+def test_two_sweeps_alternated_in_one_folder_keep_their_images(tmp_path, capsys):
+    """A researcher alternates two sweeps of iso in one folder: ``--param samples_per_voxel=1,2``, then
+    ``--param order=pre,post`` (the first's images set aside in earlier/), then the first again. Before: the
+    third run rendered both images again ("[1/2] samples_per_voxel-1: 0.005 s ...") though earlier/ held them
+    with matching keys, and the fourth likewise: every switch rendered the whole sweep. Now the third copies
+    them back from earlier/ (said in a line) and keeps them ("done before, kept"), bit for bit the first run's;
+    earlier/ keeps its copy, so a run at another -D (res 12) renders them again here while earlier/ still holds
+    the res-8 images."""
+    from rcq.io import images as io
+
+    out = tmp_path / "sw"
+
+    def sweep(param, res="8"):
+        assert cli.main(["sweep", "iso", "--param", param, "-D", f"res={res}", "-o", str(out)]) == 0
+        return capsys.readouterr().out
+
+    sweep("samples_per_voxel=1,2")
+    first = {n: io.read_exr(str(out / f"samples_per_voxel-{n}.exr")) for n in (1, 2)}
+    said = sweep("order=pre,post")
+    assert "moved to" in said and not (out / "samples_per_voxel-1.exr").exists()
+    said = sweep("samples_per_voxel=1,2")
+    assert "2 images of this sweep's combinations copied back from" in said, said
+    assert said.count("done before, kept") == 2, said
+    for n in (1, 2):
+        np.testing.assert_array_equal(io.read_exr(str(out / f"samples_per_voxel-{n}.exr")), first[n])
+    said = sweep("order=pre,post")
+    assert said.count("done before, kept") == 2, said
+    said = sweep("samples_per_voxel=1,2", res="12")
+    assert said.count("re-rendered") == 2 and io.read_exr(str(out / "samples_per_voxel-1.exr")).shape[0] == 12
+    np.testing.assert_array_equal(io.read_exr(str(out / "earlier" / "samples_per_voxel-1.exr")), first[1])

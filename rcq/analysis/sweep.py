@@ -728,6 +728,44 @@ def _tidy(out_dir: str, configs: list[dict], params, reference, progress, names_
                  f"where their parameters differ) moved to {earlier}, not to be taken for this sweep's")
     elif os.path.isdir(os.path.join(out_dir, EARLIER)) and not os.listdir(os.path.join(out_dir, EARLIER)):
         shutil.rmtree(os.path.join(out_dir, EARLIER), ignore_errors=True)
+    back = _taken_back(out_dir, wanted, set(stored))
+    if back:
+        progress(f"{len(back)} image{'s' if len(back) > 1 else ''} of this sweep's combinations copied back from "
+                 f"{os.path.join(out_dir, EARLIER)}, where an earlier sweep had set {'them' if len(back) > 1 else 'it'}"
+                 f" ({', '.join(back[:3])}{', ...' if len(back) > 3 else ''}; kept where their keys match)")
+
+
+def _taken_back(out_dir: str, wanted: dict, stored: set) -> list[str]:
+    """Copy back from ``earlier/`` the images (EXR, PNG and record) of this sweep's combinations (``wanted``:
+    name -> config) that the folder itself does not hold (``stored``), where ``earlier/`` holds them with a
+    record of the same combination: two sweeps alternated in one folder (``--param f=...``, then ``--param
+    order=...``, then the first again) each set the other's images aside, and each rendered all of its own
+    again though they lay in earlier/ (review89). Their keys then decide, as for any stored image; earlier/
+    keeps its copy (one whose key differs, a run at another -D, is rendered over here, not lost there). The
+    images are copied first and the record last, as a render writes them (a copy cut short leaves an image
+    without its record, rendered again). The names copied back."""
+    import shutil
+
+    earlier = os.path.join(out_dir, EARLIER)
+    if not os.path.isdir(earlier):
+        return []
+    back = []
+    for stem, config in wanted.items():
+        rec = os.path.join(earlier, stem + ".json")
+        if stem in stored or not os.path.isfile(os.path.join(earlier, stem + ".exr")) or not os.path.isfile(rec):
+            continue
+        held = _read_record(rec)
+        if held is None or not isinstance(held.get("config"), dict) or \
+                _config_id(held["config"]) != _config_id(config):
+            continue
+        if any(os.path.lexists(os.path.join(out_dir, stem + ext)) for ext in (".exr", ".json")):
+            continue  # an image of this name in the folder (without its record): the folder's stands
+        for ext in (".exr", ".png", ".json"):
+            if os.path.isfile(os.path.join(earlier, stem + ext)):
+                with io.atomic_path(os.path.join(out_dir, stem + ext), ext) as tmp:
+                    shutil.copy2(os.path.join(earlier, stem + ext), tmp)
+        back.append(stem)
+    return back
 
 
 def _read_record(path: str, need=("config", "key")) -> dict | None:
