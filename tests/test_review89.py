@@ -297,6 +297,33 @@ def test_a_detached_header_naming_a_non_ascii_data_file_is_read(tmp_path, header
         np.testing.assert_allclose(scan.spacing, [0.8, 1.2, 2.5])
 
 
+def test_a_numpy_archive_is_said_to_be_one_and_how_to_read_its_volume(tmp_path, capsys, monkeypatch):
+    """A user saved their volume with ``np.savez('vol.npz', ct=hu)`` and renders it: ``rcq render vol.npz
+    -o x.png --preset ct-bone``. Before: "--preset applies to a scan file (e.g. scan.nii.gz); for an XML scene
+    edit it, ..." (the archive taken for an XML scene), and without flags "scene file 'vol.npz' is not valid
+    XML: not well-formed (invalid token): line 1, column 2". Now both say it is a NumPy .npz archive of 1
+    array ('ct') and the np.save line that makes the .npy rcq reads, which then renders (exit 0); another zip
+    (a zipped DICOM export) is said to be a zip archive, to unpack."""
+    import zipfile
+
+    hu = np.full((6, 5, 4), -1000.0, np.float32)
+    hu[1:5, 1:4, 1:3] = 400.0
+    monkeypatch.chdir(tmp_path)
+    np.savez("vol.npz", ct=hu)
+    said = ("it is a NumPy .npz archive of 1 array ('ct'): rcq reads one volume as .npy, indexed [x, y, z]: "
+            "np.save('scan.npy', np.load('vol.npz')['ct']), then rcq render scan.npy --spacing X,Y,Z")
+    for flags in ([], ["--preset", "ct-bone"]):
+        assert cli.main(["render", "vol.npz", "-o", "x.png", *flags]) == 2
+        err = capsys.readouterr().err
+        assert said in err and "applies to a scan file" not in err, err
+    np.save("scan.npy", np.load("vol.npz")["ct"])  # the line the error gives
+    assert cli.main(["render", "scan.npy", "--spacing", "1,1,1", "--res", "8", "-o", "x.png", "-q"]) == 0
+    with zipfile.ZipFile("export.zip", "w") as z:
+        z.writestr("DICOM/IM0001", b"\0" * 200)
+    assert cli.main(["render", "export.zip", "-o", "x.png"]) == 2
+    assert "it is a zip archive: unpack it (a DICOM series: give its folder" in capsys.readouterr().err
+
+
 # ---------------------------------------------------------------------------------------------------------
 # 4. sweeps into a user's folders
 

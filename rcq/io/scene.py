@@ -64,6 +64,20 @@ def not_xml_hint(path: str, misnamed: bool = False) -> str:
     for magic, what, todo, named in _MAGIC:
         if head.startswith(magic) and not (misnamed and low.endswith(named)):
             return f"; it is {what}: {todo}"
+    if head.startswith(b"PK\x03\x04"):  # a zip: NumPy's savez (was "not valid XML: not well-formed" alone)
+        import zipfile
+
+        try:
+            with zipfile.ZipFile(path) as z:
+                arrays = [n[:-4] for n in z.namelist() if n.endswith(".npy")]
+        except (OSError, zipfile.BadZipFile):
+            arrays = []
+        if arrays:
+            shown = ", ".join(map(repr, arrays[:5])) + (f" and {len(arrays) - 5} more" if len(arrays) > 5 else "")
+            return (f"; it is a NumPy .npz archive of {len(arrays)} array{'s' if len(arrays) > 1 else ''} ({shown}): "
+                    f"rcq reads one volume as .npy, indexed [x, y, z]: np.save('scan.npy', "
+                    f"np.load({os.path.basename(path)!r})[{arrays[0]!r}]), then rcq render scan.npy --spacing X,Y,Z")
+        return "; it is a zip archive: unpack it (a DICOM series: give its folder, or one of its files)"
     return ""
 
 
