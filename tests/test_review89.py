@@ -324,6 +324,36 @@ def test_a_numpy_archive_is_said_to_be_one_and_how_to_read_its_volume(tmp_path, 
     assert "it is a zip archive: unpack it (a DICOM series: give its folder" in capsys.readouterr().err
 
 
+def test_a_folder_of_slices_says_how_to_stack_them(tmp_path, capsys):
+    """A user's pipeline wrote one 2D .npy per slice (``slices/slice_000.npy`` ... ``slice_011.npy``), and they
+    give the folder: ``rcq render slices -o x.png``. Before: "folder 'slices' holds no DICOM series" (nothing
+    about the 12 files it does hold). Now it names them and gives the np.stack line that makes one [x, y, z]
+    volume of them; that line's volume is the slices' (bit for bit) and renders. An empty folder keeps the old
+    words."""
+    import ast
+    import glob
+
+    from rcq.io.readers import read_scan
+
+    vol = np.random.default_rng(3).normal(size=(7, 6, 12)).astype(np.float32)
+    (tmp_path / "slices").mkdir()
+    for k in range(vol.shape[2]):
+        np.save(tmp_path / "slices" / f"slice_{k:03d}.npy", vol[:, :, k])
+    folder = str(tmp_path / "slices")
+    assert cli.main(["render", folder, "-o", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert f"folder {folder!r} holds no DICOM series; it holds 12 .npy files (slice_000.npy ... slice_011.npy)" in err
+    line = err[err.index("np.save("):err.index(", then rcq render")]
+    pattern = __import__("re").search(r"glob\.glob\(('[^']*')\)", line).group(1)
+    stacked = np.stack([np.load(f) for f in sorted(glob.glob(ast.literal_eval(pattern)))], axis=-1)  # the line
+    np.testing.assert_array_equal(stacked, vol)
+    np.save(tmp_path / "scan.npy", stacked)
+    np.testing.assert_array_equal(read_scan(str(tmp_path / "scan.npy")).data, vol.transpose(2, 1, 0))
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["render", str(tmp_path / "empty"), "-o", str(tmp_path / "x.png")]) == 2
+    assert capsys.readouterr().err.strip().endswith("holds no DICOM series")
+
+
 # ---------------------------------------------------------------------------------------------------------
 # 4. sweeps into a user's folders
 

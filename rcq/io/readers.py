@@ -912,7 +912,8 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
         if member is not None:
             raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)"
                              f"{why}")
-        raise SceneError(f"folder {folder!r} holds no DICOM series{why or _dicom_subfolders(folder)}")
+        raise SceneError(f"folder {folder!r} holds no DICOM series"
+                         f"{why or _dicom_subfolders(folder) or _slice_stack(folder)}")
     if member is not None:
         mine = os.path.realpath(member)
         series = [s for s in series if mine in map(os.path.realpath, reader.GetGDCMSeriesFileNames(folder, s))]
@@ -1354,6 +1355,26 @@ def _dicom_subfolders(folder: str, most: int = 5) -> str:
         return ""
     listed = ", ".join(found[:most]) + (f" and {len(found) - most} more" if len(found) > most else "")
     return f"; its subfolders hold DICOM files: {listed}; give one of them (a series' folder)"
+
+
+def _slice_stack(folder: str) -> str:
+    """``"; it holds 24 .npy files (...): ... stack them"``: where a folder given as a scan holds slices as
+    NumPy arrays or 2D images, one a file (a stack a pipeline wrote; rcq reads a folder as a DICOM series: it
+    said "holds no DICOM series" alone), how to make one volume of them; empty where it does not."""
+    try:
+        names = sorted(n for n in os.listdir(folder) if os.path.isfile(os.path.join(folder, n)))
+    except OSError:
+        return ""
+    for exts, read in (((".npy",), "np.load(f)"), ((".png", ".tif", ".tiff"), "imageio.v3.imread(f)")):
+        slices = [n for n in names if n.lower().endswith(exts)]
+        if len(slices) >= 2:
+            pattern = os.path.join(folder, "*" + os.path.splitext(slices[0])[1])
+            return (f"; it holds {len(slices)} {'/'.join(exts)} files ({slices[0]} ... {slices[-1]}), slices one a "
+                    "file, which rcq does not read as a volume: stack them in their order into one 3D .npy indexed "
+                    f"[x, y, z], np.save('scan.npy', np.stack([{read} for f in sorted(glob.glob({pattern!r}))], "
+                    "axis=-1)) (each slice indexed [x, y]; an image's rows are y: transpose it), then rcq render "
+                    "scan.npy --spacing X,Y,Z")
+    return ""
 
 
 def _is_dicomdir(path: str) -> bool:
