@@ -287,6 +287,20 @@ def set_variant(variant: str | None = None) -> str:
     return variant
 
 
+def require_variant(what: str) -> str:
+    """The Mitsuba variant set, or :class:`BackendError` saying to set one where none is (``import rcq`` sets
+    none, as ``import mitsuba``): ``what`` is the call that needs it. Before (review89), rcq's scan render from
+    Python failed deep in Mitsuba's parser, "TypeError: __init__(): incompatible function arguments ...
+    Invoked with types: mitsuba.parser.ParserConfig, NoneType", a scene's load with "No variant was set!"."""
+    import mitsuba as mi
+
+    variant = mi.variant()
+    if not variant:
+        raise BackendError(f"{what}: no Mitsuba variant is set: call rcq.set_variant() first (llvm_ad_rgb, the "
+                           "default, or $RCQ_VARIANT; cuda_ad_rgb on an NVIDIA GPU)")
+    return variant
+
+
 def cpu_twin(variant: str) -> str:
     """The CPU variant of a CUDA one (``cuda_ad_rgb`` -> ``llvm_ad_rgb``); an LLVM variant itself."""
     return "llvm_" + variant[len("cuda_"):] if variant.startswith("cuda_") else variant

@@ -354,6 +354,53 @@ def test_a_folder_of_slices_says_how_to_stack_them(tmp_path, capsys):
     assert capsys.readouterr().err.strip().endswith("holds no DICOM series")
 
 
+_NO_VARIANT_CHILD = r"""
+import json, sys
+import numpy as np
+import rcq
+import rcq.scenes
+from rcq.io.readers import Scan
+from rcq.io.scene import load_scene
+from rcq.scan.render import prepare, render_scan
+out = {}
+data = np.full((4, 5, 6), -1000.0, np.float32)
+data[1:3, 1:4, 1:5] = 500.0
+prep = prepare(Scan(data=data, spacing=1.0, origin=(0, 0, 0), direction=np.eye(3)), preset="ct-bone", res=8)
+for name, call in (("scan", lambda: render_scan(prep)), ("scene", lambda: load_scene(rcq.scenes.path("iso.xml")))):
+    try:
+        call()
+        out[name] = "rendered"
+    except Exception as exc:
+        out[name] = f"{type(exc).__name__}: {exc}"
+rcq.set_variant()
+out["after"] = list(np.asarray(render_scan(prep)).shape)
+print(json.dumps(out))
+"""
+
+
+def test_the_python_api_without_a_variant_says_to_set_one(tmp_path):
+    """A user's script renders a NumPy volume with rcq's Python API, ``import rcq``, ``prepare(Scan(...))``,
+    ``render_scan(prep)``, forgetting ``rcq.set_variant()`` (the README's snippet calls it). Before: "TypeError:
+    __init__(): incompatible function arguments. The following argument types are supported: 1. __init__(self,
+    variant: str) -> None; Invoked with types: mitsuba.parser.ParserConfig, NoneType" from Mitsuba's parser, and
+    rcq.io.scene.load_scene "RuntimeError: No variant was set!". Now a BackendError naming the call and
+    rcq.set_variant(); after it the same script renders (8 x 8 x 4)."""
+    import os
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", _NO_VARIANT_CHILD], capture_output=True, text=True, timeout=300,
+                         cwd=str(tmp_path),  # not the checkout: it hides the installed rcq
+                         env={**os.environ, "RCQ_VARIANT": "",
+                              "PYTHONPATH": os.path.dirname(os.path.dirname(os.path.abspath(cli.__file__)))})
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    said = "no Mitsuba variant is set: call rcq.set_variant() first"
+    assert out["scan"].startswith("BackendError: rcq.scan render (load_scene): " + said), out
+    assert out["scene"].startswith("BackendError: load_scene: " + said), out
+    assert out["after"] == [8, 8, 4]
+
+
 # ---------------------------------------------------------------------------------------------------------
 # 4. sweeps into a user's folders
 

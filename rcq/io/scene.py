@@ -321,8 +321,10 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     ``box_filter``: every sensor's film of the scene file given ``<rfilter type="box"/>`` in place of its own
     (:func:`_box_filters`). ``media_only``: the scene file's shapes that are no medium's boundary left out, with
     the area lights they carry (:func:`_media_only`)."""
+    from rcq.backend import require_variant
     from rcq.io.volfile import check_vol
 
+    require_variant("load_scene")  # (Mitsuba's "No variant was set!" after rcq's checks, or a TypeError)
     path = os.fsdecode(os.fspath(path))  # a pathlib.Path from Python (mi.load_file takes a str only)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     check_defines(path, defines)

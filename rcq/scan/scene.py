@@ -246,11 +246,12 @@ def load_scene(scan: Scan, tf: transfer.TransferFunction, settings: SceneSetting
     without writing the scan as float32 (1.1 s at 256^3) or Mitsuba parsing it again (1.4-4.7 s)."""
     import mitsuba as mi
 
+    from rcq.backend import require_variant
     from rcq.io.scene import _loading_threads, _unwrap
 
     data, settings, _ = _as_written(scan, settings)
     text = scene_xml(scan, "data/scene.vol", tf, settings)
-    config = mi.parser.ParserConfig(mi.variant())
+    config = mi.parser.ParserConfig(require_variant("rcq.scan render (load_scene)"))
     try:
         with _loading_threads():
             state = mi.parser.parse_string(config, text)
