@@ -89,6 +89,35 @@ def test_a_paraview_preset_out_of_range_names_its_point_as_written(tmp_path, pre
     assert str(exc.value) == f"{path}: {said}"
 
 
+@pytest.mark.parametrize(("points", "said"), [
+    ('<Point x="-1000" o="0" r="0" g="0" b="0"/><Point x="0" o="1.5" r="0.8" g="0.4" b="0.3"/>',
+     "its Point 2 (x = 0) has o = 1.5; colours and opacities lie in [0, 1]"),
+    ('<Point x="-1000" o="0" r="0" g="0" b="0"/><Point x="0" o="0.5" g="0.4" b="0.3"/>',
+     "its Point 2 has no 'r' (each Point needs x, r, g, b, and o for an opacity curve)"),
+    ('<Point x="-1000" o="0" r="0" g="0" b="0"/><Point x="0" o="0.5" r="1.2" g="0.4" b="0.3"/>',
+     "its Point 2 (x = 0) has r = 1.2; colours and opacities lie in [0, 1]"),
+])
+def test_a_paraview_xml_colour_map_names_its_point_at_fault(tmp_path, points, said):
+    """A user's ParaView XML colour map (``<ColorMaps><ColorMap name="mine">`` with ``<Point x o r g b/>``s,
+    as ParaView's Save Color Map writes them) with an opacity o of 1.5 on its second Point, a Point without its
+    r, or an r of 1.2. Before: "transfer function: 'opacity' row 2 (value 0): its opacity must lie in [0, 1]"
+    (the file and the map unnamed), the missing r as "'color' must be finite (row 2: [0.0, nan, 0.4, 0.3])", and
+    r = 1.2 as "'the colours or opacities of 'color'' must lie in [0, 1]". Now the file, the map, the Point as
+    numbered in the file, and the attribute. The same o="1.5" on every Point, which ParaView reads no opacity
+    from (it takes its default ramp), is not refused."""
+    from rcq.scan import foreign
+
+    path = tmp_path / "pv.xml"
+    path.write_text(f'<ColorMaps><ColorMap name="mine" space="RGB">{points}<Point x="1000" o="0.9" r="1" g="1" '
+                    'b="1"/></ColorMap></ColorMaps>', encoding="utf-8")
+    with pytest.raises(OptionError) as exc:
+        foreign.read_xml(str(path))
+    assert str(exc.value) == f"{path}: ParaView ColorMap 'mine': {said}"
+    path.write_text('<ColorMaps><ColorMap name="mine" space="RGB"><Point x="0" o="1.5" r="0" g="0" b="0"/>'
+                    '<Point x="1" o="1.5" r="1" g="1" b="1"/></ColorMap></ColorMaps>', encoding="utf-8")
+    assert foreign.read_xml(str(path))["tf"]["opacity"] == [[0.0, 0.0], [1.0, 1.0]]  # ParaView's default ramp
+
+
 def test_a_colour_opacity_tf_out_of_range_names_its_row(tmp_path):
     """A TF file of rcq's colour/opacity form, ``{"type": "color_opacity", "color": [...], "opacity": [[-1000,
     0], [0, 1.1], [1000, 0.8]]}``, as ``--preset tf.json``. Before: "'the colours or opacities of 'opacity''

@@ -382,6 +382,22 @@ def read_xml(path: str, name: str | None = None) -> dict:
                               "numbers") from None
         if rows.size == 0:
             raise OptionError(f"{path}: ParaView ColorMap {cmap!r} has no Point")
+        # each Point as the file has it, before sorting (a missing r was "'color' must be finite (row 2: [0.0,
+        # nan, ...])", an o of 1.5 "'opacity' row 2 (value 0): ...", the file and the map unnamed)
+        same_o = bool(np.all(rows[:, 4] == rows[0, 4]))  # one o for all: ParaView's o="1", which it reads not
+        for i, p in enumerate(e.iter("Point")):
+            for k in ("x", "r", "g", "b"):
+                if p.get(k) is None:
+                    raise OptionError(f"{path}: ParaView ColorMap {cmap!r}: its Point {i + 1} has no {k!r} (each "
+                                      "Point needs x, r, g, b, and o for an opacity curve)")
+            x = rows[i, 0]
+            if not np.all(np.isfinite(rows[i, :4])) or (p.get("o") is not None and not np.isfinite(rows[i, 4])):
+                raise OptionError(f"{path}: ParaView ColorMap {cmap!r}: its Point {i + 1} holds a number that is "
+                                  f"not finite (x, r, g, b, o = {', '.join(f'{v:g}' for v in rows[i])})")
+            for k, v in zip(("r", "g", "b", "o"), rows[i, 1:], strict=True):
+                if not 0.0 <= v <= 1.0 and not (k == "o" and (p.get("o") is None or same_o)):
+                    raise OptionError(f"{path}: ParaView ColorMap {cmap!r}: its Point {i + 1} (x = {x:g}) has {k} = "
+                                      f"{v:g}; colours and opacities lie in [0, 1]")
         # ParaView reads no opacity from its XML colour maps (ConvertLegacyColorMapXMLToJSON: x, r, g, b) and
         # writes o="1" on every Point (SaveColorMap): no 'o', or one 'o' for all, is a map of colours only, and
         # takes ParaView's default opacity ramp, as in ParaView; 'o' that varies is an opacity curve meant
