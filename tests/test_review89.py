@@ -488,3 +488,33 @@ def test_two_sweeps_alternated_in_one_folder_keep_their_images(tmp_path, capsys)
     said = sweep("samples_per_voxel=1,2", res="12")
     assert said.count("re-rendered") == 2 and io.read_exr(str(out / "samples_per_voxel-1.exr")).shape[0] == 12
     np.testing.assert_array_equal(io.read_exr(str(out / "earlier" / "samples_per_voxel-1.exr")), first[1])
+
+
+@pytest.mark.parametrize("name", ["ct.nii", "ct.nii.gz"])
+def test_a_nifti_cut_short_is_refused_not_filled_with_zeros(tmp_path, name):
+    """A user's download of a CT stopped early: ``ct.nii`` holds 40000 of its 61792 bytes (or the .nii.gz its
+    first two thirds). ``rcq render ct.nii``. Before: it rendered (exit 0): ITK's reader, measured here,
+    reads such a file without a word, the missing voxels 0, so with scl_inter -1024 the last slices were air
+    (-1024 where the scan is 40 and 1000); nibabel refuses it ("Expected 61440 bytes, got 39648 bytes").
+    Now refused as cut short, with the sizes; the whole file reads as before."""
+    import nibabel as nib
+    import SimpleITK as sitk
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    x, y, z = np.meshgrid(np.arange(40), np.arange(32), np.arange(24), indexing="ij")
+    stored = np.where((x + y + z) % 7 == 0, 1012, 532).astype(np.int16)  # HU 1000 and 40 at slope 2, -1024
+    img = nib.Nifti1Image(stored, np.diag([0.8, 1.2, 2.5, 1.0]))
+    img.header.set_slope_inter(2.0, -1024.0)
+    whole = tmp_path / ("whole" + name[2:])
+    nib.save(img, str(whole))
+    np.testing.assert_array_equal(read_scan(str(whole)).data, (stored * 2.0 - 1024).transpose(2, 1, 0))
+    cut = tmp_path / name  # the download's first bytes: a .nii.gz's gzip stream ends without its end marker
+    cut.write_bytes(whole.read_bytes()[:len(whole.read_bytes()) * 2 // 3 if name.endswith(".gz") else 40000])
+    itk = sitk.GetArrayFromImage(sitk.ReadImage(str(cut)))  # ITK's silence, the reason for the check
+    assert itk.min() == -1024.0 and stored.min() * 2.0 - 1024 == 40.0
+    how = "its gzip stream ends before they do" if name.endswith(".gz") else "the file ends after 39648 of them"
+    with pytest.raises(SceneError, match=rf"is cut short: its header describes 40x32x24 voxels of int16 \(61440 "
+                                         rf"bytes\), and {how} \(a download or copy that did not finish\?\)"):
+        read_scan(str(cut))

@@ -469,6 +469,17 @@ _NIFTI_TYPES = {2: "u1", 4: "i2", 8: "i4", 16: "f4", 64: "f8", 256: "i1", 512: "
                 1280: "u8"}
 
 
+def _cut_short(path: str, size, disk: np.dtype, have: int | None) -> SceneError:
+    """The refusal of a NIfTI file whose voxels end before its header's size (a download or copy cut short):
+    ITK's reader, measured in SimpleITK 2.5, reads it without a word, the missing voxels 0 (review89: a
+    .nii of 40000 of its 61792 bytes rendered, its last 9 of 24 slices at the intercept, -1024)."""
+    need = int(np.prod(size)) * disk.itemsize
+    how = "its gzip stream ends before they do" if have is None else f"the file ends after {have} of them"
+    return SceneError(f"scan {path!r} is cut short: its header describes {'x'.join(map(str, size))} voxels of "
+                      f"{disk.name} ({need} bytes), and {how} (a download or copy that did not finish?): get the "
+                      "file again (ITK's reader would fill the rest with 0)")
+
+
 def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | None:
     """The voxels of a 3D scalar NIfTI-1 file (``.nii``, ``.nii.gz``, or a pair: a ``.hdr`` and its ``.img``),
     or of volume ``volume`` of a 4D one (its bytes alone; refused from the header where none is given), (z, y,
@@ -543,9 +554,12 @@ def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | 
                 view = memoryview(slab.reshape(-1).view(np.uint8))
                 got = 0
                 while got < len(view):
-                    k = fh.readinto(view[got:])
-                    if not k:
-                        return None  # truncated: ITK's message
+                    try:
+                        k = fh.readinto(view[got:])
+                    except EOFError:  # a .nii.gz whose gzip stream is cut short (how much it held: unsaid)
+                        raise _cut_short(path, (nx, ny, nz), disk, None) from None
+                    if not k:  # ITK's reader fills the rest with 0 silently (the intercept, -1024 for a CT)
+                        raise _cut_short(path, (nx, ny, nz), disk, z0 * nx * ny * disk.itemsize + got)
                     got += k
                 if direct and not disk.isnative:  # read into the array: its bytes swapped
                     slab.byteswap(inplace=True)
@@ -566,6 +580,8 @@ def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | 
                     data[z0:z0 + n] = wide
                 elif not direct:
                     data[z0:z0 + n] = slab
+    except SceneError:  # (a ValueError) cut short: said, not left to ITK's reading
+        raise
     except (OSError, EOFError, ValueError, gzip.BadGzipFile):
         return None
     # what a NaN or Inf became: 0, then the rescale (the intercept), in the array's type
