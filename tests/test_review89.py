@@ -518,3 +518,30 @@ def test_a_nifti_cut_short_is_refused_not_filled_with_zeros(tmp_path, name):
     with pytest.raises(SceneError, match=rf"is cut short: its header describes 40x32x24 voxels of int16 \(61440 "
                                          rf"bytes\), and {how} \(a download or copy that did not finish\?\)"):
         read_scan(str(cut))
+
+
+def test_a_metaimage_cut_short_is_one_line(tmp_path, capfd):
+    """A user's MetaImage copy stopped early, ``ct.mha`` holding 36737 of its 61440 bytes of voxels (or a
+    ``ct.mhd`` whose ``ct.raw`` holds 30000). ``rcq render ct.mha``. Before: three lines on stderr, MetaIO's own
+    "MetaImage: M_ReadElementsData: data not read completely" and "   ideal = 61440 : actual = 36737" above
+    rcq's error (the README: every error is one line). Now rcq's line alone, saying the file is truncated,
+    before ITK reads it; the whole file renders."""
+    import SimpleITK as sitk
+
+    vox = np.where(np.arange(40 * 32 * 24).reshape(24, 32, 40) % 5 == 0, 1000, -1000).astype(np.int16)
+    img = sitk.GetImageFromArray(vox)
+    img.SetSpacing((0.8, 1.2, 2.5))
+    whole = tmp_path / "whole.mha"
+    sitk.WriteImage(img, str(whole))
+    cut = tmp_path / "ct.mha"
+    data = whole.read_bytes()
+    cut.write_bytes(data[:len(data) - 61440 + 36737])
+    (tmp_path / "ct.raw").write_bytes(vox.tobytes()[:30000])
+    (tmp_path / "ct.mhd").write_text("ObjectType = Image\nNDims = 3\nDimSize = 40 32 24\nElementType = MET_SHORT\n"
+                                     "ElementSpacing = 0.8 1.2 2.5\nElementDataFile = ct.raw\n", encoding="utf-8")
+    for path, have in ((cut, 36737), (tmp_path / "ct.mhd", 30000)):
+        assert cli.main(["render", str(path), "-o", str(tmp_path / "x.png"), "--res", "8"]) == 2
+        err = capfd.readouterr().err
+        assert err.count("\n") == 1 and "M_ReadElementsData" not in err, err
+        assert f"holds {have} bytes of voxels: the file is truncated" in err, err
+    assert cli.main(["render", str(whole), "-o", str(tmp_path / "x.png"), "--res", "8"]) == 0

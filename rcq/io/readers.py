@@ -838,6 +838,27 @@ def _voxel_bytes(size, components: int, pixel_id: int) -> int:
     return int(np.prod(size)) * int(components if probe.ndim > len(size) else 1) * probe.dtype.itemsize
 
 
+def _check_short(path: str) -> None:
+    """Refuse an uncompressed MetaImage whose voxels end before its header's size, before ITK reads it: MetaIO
+    prints "MetaImage: M_ReadElementsData: data not read completely" and "ideal = 61440 : actual = 36737" on
+    the process's stderr, two lines above rcq's one (review89)."""
+    import SimpleITK as sitk
+
+    layout = _data_layout(path)
+    if layout is None or not os.path.isfile(layout[0]):
+        return  # compressed, split, or missing (said by _check_data_file)
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(path)
+    try:
+        reader.ReadImageInformation()
+    except RuntimeError:
+        return  # ITK's own refusal stands
+    need = _voxel_bytes(reader.GetSize(), reader.GetNumberOfComponents(), reader.GetPixelID())
+    have = os.path.getsize(layout[0]) - layout[1]
+    if have < need:
+        raise SceneError(_unreadable(path, f"MetaIO: data not read completely, {have} of {need} bytes"))
+
+
 def _check_data_size(path: str, size, components: int, pixel_id: int) -> None:
     """Refuse an uncompressed NRRD or MetaImage whose voxels fill more than its header's sizes say (ITK reads
     the first ones, silently: a header that lies about the size, e.g. a slice count too small)."""
@@ -2074,6 +2095,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                 reader.SetFileName(path)
                 reader.ReadImageInformation()
                 fast = _nifti_voxels(path, reader, volume)
+            if fast is None and low.endswith((".mha", ".mhd")):
+                _check_short(path)
             img = sitk.ReadImage(path) if fast is None else None
         except RuntimeError as exc:
             said = str(exc).strip().splitlines()[-1]
