@@ -545,3 +545,23 @@ def test_a_metaimage_cut_short_is_one_line(tmp_path, capfd):
         assert err.count("\n") == 1 and "M_ReadElementsData" not in err, err
         assert f"holds {have} bytes of voxels: the file is truncated" in err, err
     assert cli.main(["render", str(whole), "-o", str(tmp_path / "x.png"), "--res", "8"]) == 0
+
+
+@pytest.mark.parametrize("name", ["ct.mgh", "ct.mgz"])
+def test_an_mgh_cut_short_says_why(tmp_path, name):
+    """A FreeSurfer volume copied in part (``ct.mgh`` holding 60 % of its bytes, or ``ct.mgz`` its gzip stream
+    cut). Before: "scan 'ct.mgh' could not be read: nibabel could not read it as MGH" (no reason). Now
+    nibabel's own: "Expected 122880 bytes, got 73... bytes ... could the file be damaged?", or "Compressed file
+    ended before the end-of-stream marker was reached"."""
+    import nibabel as nib
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    whole = tmp_path / ("whole" + name[2:])
+    nib.save(nib.MGHImage(np.ones((40, 32, 24), np.float32), np.diag([0.8, 1.2, 2.5, 1.0])), str(whole))
+    data = whole.read_bytes()
+    (tmp_path / name).write_bytes(data[:len(data) * 3 // 5])
+    why = r"Expected 122880 bytes, got \d+ bytes" if name.endswith(".mgh") else "Compressed file ended before"
+    with pytest.raises(SceneError, match=rf"could not be read: nibabel could not read it as MGH \({why}"):
+        read_scan(str(tmp_path / name))

@@ -623,8 +623,11 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
 
         img = nib.load(path)
         arr = np.asanyarray(img.dataobj)
-    except Exception:  # noqa: BLE001
-        raise SceneError(f"scan {path!r} could not be read: {itk_message}") from None
+    except Exception as exc:  # noqa: BLE001
+        # nibabel's reason: a file cut short ("Expected 122880 bytes, got 73626 bytes ... could the file be
+        # damaged?", "Compressed file ended before the end-of-stream marker") was "nibabel could not read it as MGH"
+        why = " ".join(str(exc).split())[:300]
+        raise SceneError(f"scan {path!r} could not be read: {itk_message}" + (f" ({why})" if why else "")) from None
     if arr.ndim == 4:
         arr = arr[..., _volume_index(path, arr.shape[3], volume, arr.shape[:3])]
     elif volume is not None:
