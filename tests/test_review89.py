@@ -135,6 +135,42 @@ def test_a_colour_opacity_tf_out_of_range_names_its_row(tmp_path):
                             "opacity": [[-1000, 0], [1000, 0.8]]})
 
 
+def test_a_json_tf_of_inline_points_or_without_its_type(tmp_path, capsys):
+    """Users write a linear TF file three ways besides rcq's form: the points as the inline text they used with
+    --raycast, ``{"type": "linear", "points": "-1000 0 0 0 0; 1000 1 1 1 0.9"}``; the rows alone, ``[[-1000, 0,
+    0, 0, 0], [1000, 1, 1, 1, 0.9]]``; or ``{"points": [...]}`` without its type. Before: "'points' must be
+    numbers: could not convert string to float: '-1000 0 0 0 0; 1000 1 1 1 0.9'"; "a preset must be a JSON
+    object" (as --raycast tf=: "must be an object with a 'type' of ..."); "a preset needs a 'tf'". Now the
+    inline text is read as tf_points is (the same TF as the rows: the scan renders bit for bit alike), and the
+    other two say they hold a linear TF's points without its type, and what to write."""
+    from rcq.optics import transfer
+
+    text = transfer.from_json({"type": "linear", "points": "-1000 0 0 0 0; 0 0.8 0.4 0.3 0.02; 1000 1 1 1 0.9"})
+    rows = transfer.from_json({"type": "linear", "points": [[-1000, 0, 0, 0, 0], [0, 0.8, 0.4, 0.3, 0.02],
+                                                             [1000, 1, 1, 1, 0.9]]})
+    np.testing.assert_array_equal(np.asarray(text.points), np.asarray(rows.points))
+    ct = _ct(tmp_path)
+    hint = ("it holds a linear TF's control points without its type: write {\"type\": \"linear\", \"points\": "
+            "[[value, r, g, b, alpha], ...]}")
+    for name, obj in (("rows.json", [[-1000, 0, 0, 0, 0], [1000, 1, 1, 1, 0.9]]),
+                      ("untyped.json", {"points": [[-1000, 0, 0, 0, 0], [1000, 1, 1, 1, 0.9]]})):
+        path = tmp_path / name
+        path.write_text(json.dumps(obj), encoding="utf-8")
+        assert cli.main(["render", str(ct), "--preset", str(path), "--res", "8", "-o", str(tmp_path / "x.png")]) == 2
+        assert capsys.readouterr().err.strip().endswith(hint)
+        with pytest.raises(OptionError) as exc:
+            transfer.from_json(obj)
+        assert "must be an object with a 'type' of" in str(exc.value) and str(exc.value).endswith("; " + hint)
+    images = []
+    for name, pts in (("text.json", "-1000 0 0 0 0; 0 0.8 0.4 0.3 0.02; 1000 1 1 1 0.9"),
+                      ("rows.json", [[-1000, 0, 0, 0, 0], [0, 0.8, 0.4, 0.3, 0.02], [1000, 1, 1, 1, 0.9]])):
+        (tmp_path / name).write_text(json.dumps({"type": "linear", "points": pts}), encoding="utf-8")
+        out = tmp_path / f"{name}.exr"
+        assert cli.main(["render", str(ct), "--preset", str(tmp_path / name), "--res", "8", "-o", str(out)]) == 0
+        images.append(out.read_bytes())
+    assert images[0] == images[1]
+
+
 def test_a_tf_table_from_a_spreadsheet_is_refused_saying_what_is_read(tmp_path, capsys):
     """A user writes their TF as a spreadsheet's CSV (``value,r,g,b,a`` and three rows) and renders a scan with
     ``--preset tf.csv`` and a scene with ``--raycast tf=tf.csv``. Before: "preset file 'tf.csv' is not valid

@@ -708,6 +708,17 @@ _JSON_KEYS = {"linear": ("points",), "window": ("lo", "hi", "color", "alpha", "o
 _JSON_NOTES = ("name", "description", "source", "comment")
 
 
+def untyped_hint(obj) -> str:
+    """What a JSON value that is no TF object is short of, where it holds a linear TF's rows: a bare list of
+    5-number rows, or an object with ``points`` and no ``type`` (review89: said as "must be an object with a
+    'type' of ..." and "a preset needs a 'tf'", the rows not seen); else ``""``."""
+    rows = obj.get("points") if isinstance(obj, dict) and "type" not in obj else obj if isinstance(obj, list) else None
+    if isinstance(rows, str) or (isinstance(rows, list) and rows and all(isinstance(r, list) for r in rows)):
+        return ("; it holds a linear TF's control points without its type: write {\"type\": \"linear\", \"points\": "
+                "[[value, r, g, b, alpha], ...]}")
+    return ""
+
+
 def from_json(obj: dict) -> TransferFunction:
     """A TF from its JSON form (see the module docstring)."""
     kinds = "'linear', 'window', 'levoy', 'color_opacity', 'colormap', 'window_level'"
@@ -724,7 +735,7 @@ def from_json(obj: dict) -> TransferFunction:
                           "property, which rcq render --preset reads for a scan (with its shading); for a scene, "
                           "write one with it: rcq scene SCAN --preset FILE -o scene.xml")
     if not isinstance(obj, dict) or "type" not in obj:
-        raise OptionError(f"transfer function JSON must be an object with a 'type' of {kinds}")
+        raise OptionError(f"transfer function JSON must be an object with a 'type' of {kinds}{untyped_hint(obj)}")
     kind = obj["type"]
     takes = _JSON_KEYS.get(kind) if isinstance(kind, str) else None
     stray = sorted(set(obj) - set(takes) - {"type"} - set(_JSON_NOTES)) if takes is not None else []
@@ -745,6 +756,8 @@ def from_json(obj: dict) -> TransferFunction:
             return window_level_tf(obj["window"], obj["level"], **kw)
         if kind == "linear":
             pts = obj["points"]
+            if isinstance(pts, str):  # the inline form, "v r g b a; v r g b a" (tf_points' own): its rows
+                pts = parse_points(pts).tolist()
             try:
                 x = np.asarray(pts, dtype=np.float64)[:, 0] if np.ndim(pts) == 2 else None
             except (TypeError, ValueError, IndexError):

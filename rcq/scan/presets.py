@@ -102,12 +102,13 @@ def names() -> list[str]:
 def from_json(obj: dict, where: str = "preset") -> Preset:
     """A preset from its JSON object; a bare TF object (with a ``type``) is a preset in data units."""
     if not isinstance(obj, dict):
-        raise OptionError(f"{where}: a preset must be a JSON object")
+        raise OptionError(f"{where}: a preset must be a JSON object{transfer.untyped_hint(obj)}")
     if "type" in obj and "tf" not in obj:
         obj = {"name": where, "tf": obj, "units": obj.get("units", "data")}
         obj["tf"] = {k: v for k, v in obj["tf"].items() if k != "units"}
     if "tf" not in obj:
-        raise OptionError(f"{where}: a preset needs a 'tf' (a transfer function's JSON form)")
+        raise OptionError(f"{where}: a preset needs a 'tf' (a transfer function's JSON form)"
+                          f"{transfer.untyped_hint(obj)}")
     stray = sorted(set(obj) - set(PRESET_KEYS))
     if stray:  # a misspelt "units" would leave the preset in data units, silently
         raise OptionError(f"{where}: unknown key(s) {', '.join(map(repr, stray))}; a preset takes "
