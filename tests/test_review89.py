@@ -265,8 +265,8 @@ def test_a_nifti_without_orientation_is_warned_of(tmp_path):
     nibabel's affine, diag(-0.8, 1.2, 2.5) (x along -i, y along +j); ITK's reader, which 3D Slicer uses, gives
     it LPS axes (measured here: direction identity in LPS, RAS y along -j): the two disagree about front and
     back. Before: nothing said. Now a warning that the file holds no orientation, what rcq assumed, that
-    Slicer's differs, and how to write one; a file with a qform (code 1) or an sform (nibabel's default with
-    an affine) says nothing."""
+    Slicer's differs, and how to write one; so too for an Analyze 7.5 pair (ana.hdr/.img), which holds no
+    orientation; a file with a qform (code 1) or an sform (nibabel's default with an affine) says nothing."""
     import warnings
 
     import nibabel as nib
@@ -291,6 +291,17 @@ def test_a_nifti_without_orientation_is_warned_of(tmp_path):
     np.testing.assert_allclose(scan.spacing, [0.8, 1.2, 2.5], rtol=1e-6)
     itk_ras = np.diag([-1.0, -1.0, 1.0]) @ np.array(sitk.ReadImage(str(bare)).GetDirection()).reshape(3, 3)
     np.testing.assert_allclose(itk_ras, np.diag([-1.0, -1.0, 1.0]), atol=1e-12)  # y: -j, against nibabel's +j
+    # an Analyze 7.5 pair (SPM's older .hdr/.img) holds no orientation at all: the same guess, said so
+    nib.save(nib.AnalyzeImage(data, np.diag([0.8, 1.2, 2.5, 1.0])), str(tmp_path / "ana.hdr"))
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        scan = read_scan(str(tmp_path / "ana.hdr"))
+    text = [str(w.message) for w in said]
+    assert any("its header gives no orientation (an Analyze 7.5 header, which holds none)" in t
+               and "save it as NIfTI with its orientation" in t for t in text), text
+    np.testing.assert_allclose(scan.direction, np.diag([-1.0, 1.0, 1.0]), atol=1e-12)
+    itk = np.array(sitk.ReadImage(str(tmp_path / "ana.hdr")).GetDirection()).reshape(3, 3)
+    np.testing.assert_allclose(np.diag([-1.0, -1.0, 1.0]) @ itk, np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
     for name, q, s in (("q.nii.gz", 1, 0), ("s.nii.gz", 0, 2), ("both.nii.gz", 1, 2)):
         img = nib.Nifti1Image(data, None)
         img.set_qform(np.diag([0.8, 1.2, 2.5, 1.0]), code=q)

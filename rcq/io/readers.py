@@ -358,15 +358,19 @@ def _nifti_affine(path: str):
     except Exception:  # noqa: BLE001 (ITK's reading stands)
         return None
     codes = [int(img.header[k]) for k in ("qform_code", "sform_code") if k in img.header]
-    if codes == [0, 0]:
+    analyze = not codes and "Analyze" in type(img.header).__name__  # Analyze 7.5 (SPM2 too): no orientation
+    if codes == [0, 0] or analyze:
         # NIfTI's method 1 (no orientation; nibabel's Nifti1Image(data, None) writes it): nibabel places it as
         # Analyze's radiological default, x along -i, y along +j, centred; ITK's reader (3D Slicer's), measured in
         # SimpleITK 2.5, gives it LPS axes (RAS x along -i, y along -j): the two disagree about front and back
-        warnings.warn(f"scan {path!r}: its header gives no orientation (qform_code and sform_code are 0): placed "
-                      "as nibabel places such a file (x along -i, the Analyze convention; y along +j; centred), "
-                      "which is a guess: ITK's reader (3D Slicer's) takes +j as posterior, front and back swapped "
-                      "against this; if the named views come out turned, write the scan's orientation into the "
-                      "file (nibabel: img.set_qform(affine, code=1) before saving)", stacklevel=3)
+        said = "an Analyze 7.5 header, which holds none" if analyze else "qform_code and sform_code are 0"
+        fix = ("save it as NIfTI with its orientation (nibabel: out = nib.Nifti1Image(data, affine); "
+               "out.set_qform(affine, code=1))") if analyze else \
+            "write the scan's orientation into the file (nibabel: img.set_qform(affine, code=1) before saving)"
+        warnings.warn(f"scan {path!r}: its header gives no orientation ({said}): placed as nibabel places such a "
+                      "file (x along -i, the Analyze convention; y along +j), which is a guess: ITK's reader (3D "
+                      "Slicer's) takes +j as posterior, front and back swapped against this; if the named views "
+                      f"come out turned, {fix}", stacklevel=3)
     if pixdim is not None and np.any(~(np.abs(pixdim) > 0)):
         # niftilib and nibabel take such an axis as 1 voxel = 1 (mm), printing only on stderr
         axes = ", ".join("xyz"[i] for i in np.flatnonzero(~(np.abs(pixdim) > 0)))
