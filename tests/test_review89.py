@@ -118,6 +118,25 @@ def test_a_paraview_xml_colour_map_names_its_point_at_fault(tmp_path, points, sa
     assert foreign.read_xml(str(path))["tf"]["opacity"] == [[0.0, 0.0], [1.0, 1.0]]  # ParaView's default ramp
 
 
+def test_a_preset_file_with_a_bad_tf_is_named(tmp_path, capsys):
+    """A user renders with two of their TF files, ``--preset ct_op.json`` (a linear TF with an opacity of 1.2)
+    and ``--preset mine.vp`` (Slicer's volume property, its last scalar-opacity point 1.2). Before: "transfer
+    function: control point 2 (value 0): alpha must lie in [0, 1] (got 1.2)", which file unsaid (the code's
+    comment promised "with the file's name in the error"). Now the message starts with the file's name."""
+    ct = _ct(tmp_path)
+    (tmp_path / "ct_op.json").write_text(json.dumps({"type": "linear", "points": [[-1000, 0, 0, 0, 0],
+                                                                                    [0, 0.8, 0.4, 0.3, 1.2]]}))
+    (tmp_path / "mine.vp").write_text("1\n1\n0.7\n0.1\n0.2\n10\n8 -1000 0 0 0.02 500 0.5 1000 1.2\n"
+                                      "4 0 1 255 1\n12 -1000 0 0 0 0 0.8 0.4 0.3 1000 1 1 1\n")
+    for name, said in (("ct_op.json", "transfer function: control point 2 (value 0): alpha must lie in [0, 1] "
+                                      "(got 1.2)"),
+                       ("mine.vp", "transfer function: 'opacity' row 4 (value 1000): its opacity must lie in "
+                                   "[0, 1] (got 1.2)")):
+        path = tmp_path / name
+        assert cli.main(["render", str(ct), "--preset", str(path), "--res", "8", "-o", str(tmp_path / "x.png")]) == 2
+        assert capsys.readouterr().err.strip() == f"rcq: error: {path}: {said}"
+
+
 def test_a_colour_opacity_tf_out_of_range_names_its_row(tmp_path):
     """A TF file of rcq's colour/opacity form, ``{"type": "color_opacity", "color": [...], "opacity": [[-1000,
     0], [0, 1.1], [1000, 0.8]]}``, as ``--preset tf.json``. Before: "'the colours or opacities of 'opacity''

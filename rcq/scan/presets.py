@@ -144,7 +144,10 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
                     opacity_unit_paraview=paraview, log_scale=bool(log),
                     log_nodes=log if isinstance(log, dict) else None)
     if units == "data":
-        transfer.from_json(preset.tf)  # validate now, with the file's name in the error
+        try:  # validated now, with the file's name in the error (review89: it was said without it)
+            transfer.from_json(preset.tf)
+        except OptionError as exc:
+            raise OptionError(f"{where}: {exc}") from None
     elif preset.tf.get("type") not in ("linear", "color_opacity", "colormap"):
         raise OptionError(f"{where}: percentile units work with TFs of type 'linear', 'color_opacity' or "
                           f"'colormap' (got {preset.tf.get('type')!r})")
