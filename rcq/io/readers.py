@@ -357,6 +357,20 @@ def _nifti_affine(path: str):
                 pixdim = np.asarray(type(img.header).from_fileobj(fh, check=False)["pixdim"][1:4], np.float64)
     except Exception:  # noqa: BLE001 (ITK's reading stands)
         return None
+    codes = [int(img.header[k]) for k in ("qform_code", "sform_code") if k in img.header]
+    analyze = not codes and "Analyze" in type(img.header).__name__  # Analyze 7.5 (SPM2 too): no orientation
+    if codes == [0, 0] or analyze:
+        # NIfTI's method 1 (no orientation; nibabel's Nifti1Image(data, None) writes it): nibabel places it as
+        # Analyze's radiological default, x along -i, y along +j, centred; ITK's reader (3D Slicer's), measured in
+        # SimpleITK 2.5, gives it LPS axes (RAS x along -i, y along -j): the two disagree about front and back
+        said = "an Analyze 7.5 header, which holds none" if analyze else "qform_code and sform_code are 0"
+        fix = ("save it as NIfTI with its orientation (nibabel: out = nib.Nifti1Image(data, affine); "
+               "out.set_qform(affine, code=1))") if analyze else \
+            "write the scan's orientation into the file (nibabel: img.set_qform(affine, code=1) before saving)"
+        warnings.warn(f"scan {path!r}: its header gives no orientation ({said}): placed as nibabel places such a "
+                      "file (x along -i, the Analyze convention; y along +j), which is a guess: ITK's reader (3D "
+                      "Slicer's) takes +j as posterior, front and back swapped against this; if the named views "
+                      f"come out turned, {fix}", stacklevel=3)
     if pixdim is not None and np.any(~(np.abs(pixdim) > 0)):
         # niftilib and nibabel take such an axis as 1 voxel = 1 (mm), printing only on stderr
         axes = ", ".join("xyz"[i] for i in np.flatnonzero(~(np.abs(pixdim) > 0)))
@@ -459,6 +473,17 @@ _NIFTI_TYPES = {2: "u1", 4: "i2", 8: "i4", 16: "f4", 64: "f8", 256: "i1", 512: "
                 1280: "u8"}
 
 
+def _cut_short(path: str, size, disk: np.dtype, have: int | None) -> SceneError:
+    """The refusal of a NIfTI file whose voxels end before its header's size (a download or copy cut short):
+    ITK's reader, measured in SimpleITK 2.5, reads it without a word, the missing voxels 0 (review89: a
+    .nii of 40000 of its 61792 bytes rendered, its last 9 of 24 slices at the intercept, -1024)."""
+    need = int(np.prod(size)) * disk.itemsize
+    how = "its gzip stream ends before they do" if have is None else f"the file ends after {have} of them"
+    return SceneError(f"scan {path!r} is cut short: its header describes {'x'.join(map(str, size))} voxels of "
+                      f"{disk.name} ({need} bytes), and {how} (a download or copy that did not finish?): get the "
+                      "file again (ITK's reader would fill the rest with 0)")
+
+
 def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | None:
     """The voxels of a 3D scalar NIfTI-1 file (``.nii``, ``.nii.gz``, or a pair: a ``.hdr`` and its ``.img``),
     or of volume ``volume`` of a 4D one (its bytes alone; refused from the header where none is given), (z, y,
@@ -533,9 +558,12 @@ def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | 
                 view = memoryview(slab.reshape(-1).view(np.uint8))
                 got = 0
                 while got < len(view):
-                    k = fh.readinto(view[got:])
-                    if not k:
-                        return None  # truncated: ITK's message
+                    try:
+                        k = fh.readinto(view[got:])
+                    except EOFError:  # a .nii.gz whose gzip stream is cut short (how much it held: unsaid)
+                        raise _cut_short(path, (nx, ny, nz), disk, None) from None
+                    if not k:  # ITK's reader fills the rest with 0 silently (the intercept, -1024 for a CT)
+                        raise _cut_short(path, (nx, ny, nz), disk, z0 * nx * ny * disk.itemsize + got)
                     got += k
                 if direct and not disk.isnative:  # read into the array: its bytes swapped
                     slab.byteswap(inplace=True)
@@ -556,6 +584,8 @@ def _nifti_voxels(path: str, reader, volume=None) -> tuple[np.ndarray, tuple] | 
                     data[z0:z0 + n] = wide
                 elif not direct:
                     data[z0:z0 + n] = slab
+    except SceneError:  # (a ValueError) cut short: said, not left to ITK's reading
+        raise
     except (OSError, EOFError, ValueError, gzip.BadGzipFile):
         return None
     # what a NaN or Inf became: 0, then the rescale (the intercept), in the array's type
@@ -597,8 +627,11 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
 
         img = nib.load(path)
         arr = np.asanyarray(img.dataobj)
-    except Exception:  # noqa: BLE001
-        raise SceneError(f"scan {path!r} could not be read: {itk_message}") from None
+    except Exception as exc:  # noqa: BLE001
+        # nibabel's reason: a file cut short ("Expected 122880 bytes, got 73626 bytes ... could the file be
+        # damaged?", "Compressed file ended before the end-of-stream marker") was "nibabel could not read it as MGH"
+        why = " ".join(str(exc).split())[:300]
+        raise SceneError(f"scan {path!r} could not be read: {itk_message}" + (f" ({why})" if why else "")) from None
     if arr.ndim == 4:
         arr = arr[..., _volume_index(path, arr.shape[3], volume, arr.shape[:3])]
     elif volume is not None:
@@ -812,6 +845,27 @@ def _voxel_bytes(size, components: int, pixel_id: int) -> int:
     return int(np.prod(size)) * int(components if probe.ndim > len(size) else 1) * probe.dtype.itemsize
 
 
+def _check_short(path: str) -> None:
+    """Refuse an uncompressed MetaImage whose voxels end before its header's size, before ITK reads it: MetaIO
+    prints "MetaImage: M_ReadElementsData: data not read completely" and "ideal = 61440 : actual = 36737" on
+    the process's stderr, two lines above rcq's one (review89)."""
+    import SimpleITK as sitk
+
+    layout = _data_layout(path)
+    if layout is None or not os.path.isfile(layout[0]):
+        return  # compressed, split, or missing (said by _check_data_file)
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(path)
+    try:
+        reader.ReadImageInformation()
+    except RuntimeError:
+        return  # ITK's own refusal stands
+    need = _voxel_bytes(reader.GetSize(), reader.GetNumberOfComponents(), reader.GetPixelID())
+    have = os.path.getsize(layout[0]) - layout[1]
+    if have < need:
+        raise SceneError(_unreadable(path, f"MetaIO: data not read completely, {have} of {need} bytes"))
+
+
 def _check_data_size(path: str, size, components: int, pixel_id: int) -> None:
     """Refuse an uncompressed NRRD or MetaImage whose voxels fill more than its header's sizes say (ITK reads
     the first ones, silently: a header that lies about the size, e.g. a slice count too small)."""
@@ -902,7 +956,8 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
         if member is not None:
             raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)"
                              f"{why}")
-        raise SceneError(f"folder {folder!r} holds no DICOM series{why or _dicom_subfolders(folder)}")
+        raise SceneError(f"folder {folder!r} holds no DICOM series"
+                         f"{why or _dicom_subfolders(folder) or _slice_stack(folder)}")
     if member is not None:
         mine = os.path.realpath(member)
         series = [s for s in series if mine in map(os.path.realpath, reader.GetGDCMSeriesFileNames(folder, s))]
@@ -1346,6 +1401,26 @@ def _dicom_subfolders(folder: str, most: int = 5) -> str:
     return f"; its subfolders hold DICOM files: {listed}; give one of them (a series' folder)"
 
 
+def _slice_stack(folder: str) -> str:
+    """``"; it holds 24 .npy files (...): ... stack them"``: where a folder given as a scan holds slices as
+    NumPy arrays or 2D images, one a file (a stack a pipeline wrote; rcq reads a folder as a DICOM series: it
+    said "holds no DICOM series" alone), how to make one volume of them; empty where it does not."""
+    try:
+        names = sorted(n for n in os.listdir(folder) if os.path.isfile(os.path.join(folder, n)))
+    except OSError:
+        return ""
+    for exts, read in (((".npy",), "np.load(f)"), ((".png", ".tif", ".tiff"), "imageio.v3.imread(f)")):
+        slices = [n for n in names if n.lower().endswith(exts)]
+        if len(slices) >= 2:
+            pattern = os.path.join(folder, "*" + os.path.splitext(slices[0])[1])
+            return (f"; it holds {len(slices)} {'/'.join(exts)} files ({slices[0]} ... {slices[-1]}), slices one a "
+                    "file, which rcq does not read as a volume: stack them in their order into one 3D .npy indexed "
+                    f"[x, y, z], np.save('scan.npy', np.stack([{read} for f in sorted(glob.glob({pattern!r}))], "
+                    "axis=-1)) (each slice indexed [x, y]; an image's rows are y: transpose it), then rcq render "
+                    "scan.npy --spacing X,Y,Z")
+    return ""
+
+
 def _is_dicomdir(path: str) -> bool:
     """Whether ``path`` is a DICOMDIR (Media Storage Directory Storage, 1.2.840.10008.1.3.10, in its file meta)."""
     try:
@@ -1783,11 +1858,12 @@ def _check_data_file(path: str) -> None:
         key = re.compile(r"^\s*data ?file\s*:\s*(.+?)\s*$", re.M | re.I)
     else:
         return
-    with open(path, "rb") as fh:
-        text = fh.read(1 << 16).decode("latin-1")
+    with open(path, "rb") as fh:  # the names as the file system has them (UTF-8; latin-1 made "ü" two letters:
+        head = fh.read(1 << 16)    # a header naming 'nü.raw' beside it was refused as naming 'nÃ¼.raw')
+        text = os.fsdecode(head)
         m = key.search(text)
-        if m and m.group(1).upper().startswith("LIST") and len(text) == 1 << 16:  # a long list: all its names
-            text += fh.read(64 << 20).decode("latin-1")
+        if m and m.group(1).upper().startswith("LIST") and len(head) == 1 << 16:  # a long list: all its names
+            text = os.fsdecode(head + fh.read(64 << 20))
     name = m.group(1) if m else ""
     if name.upper().startswith("LIST"):
         names = [line.strip() for line in text[m.end():].splitlines() if line.strip()]
@@ -1896,14 +1972,19 @@ def is_scan(path: str) -> bool:
     path = _vtk_array(path)[0]
     low = path.lower()
     return os.path.isdir(path) or low.endswith(SCAN_EXTENSIONS) or _dicom_by_content(path) \
-        or _pair_header(path) is not None or (low.endswith(".zraw") and _raw_header(path) is not None)
+        or _pair_header(path) is not None or (low.endswith(_PACKED_RAW) and _raw_header(path) is not None)
+
+
+#: compressed voxels a detached header names: MetaImage's ``.zraw`` (SimpleITK's), NRRD's ``.raw.gz`` (teem's unu
+#: and 3D Slicer's gzip encoding: before, "not a known format; it is gzip-compressed: name it by what it holds")
+_PACKED_RAW = (".zraw", ".raw.gz")
 
 
 def _raw_header(path: str) -> str | None:
     """A detached MetaImage (``.mhd``) or NRRD (``.nhdr``) header in the folder of the raw file ``path`` (or
-    MetaImage's compressed ``.zraw``, as SimpleITK writes it) that names it as its one data file
-    (``ElementDataFile = ct.raw``, ``data file: ct.raw``): the one of the same name first; None where none
-    does (a raw file then needs its shape and dtype)."""
+    MetaImage's compressed ``.zraw``, as SimpleITK writes it, or NRRD's gzipped ``.raw.gz``) that names it as its
+    one data file (``ElementDataFile = ct.raw``, ``data file: ct.raw``): the one of the same name first; None
+    where none does (a raw file then needs its shape and dtype)."""
     folder, name = os.path.split(os.path.abspath(path))
     stem = os.path.splitext(name)[0]
     try:
@@ -1915,7 +1996,8 @@ def _raw_header(path: str) -> str | None:
     for header in headers[:200]:
         try:
             with open(os.path.join(folder, header), "rb") as fh:
-                m = key.search(fh.read(1 << 16).decode("latin-1"))
+                # as the file system names files (UTF-8, undecodable bytes kept): a name in latin-1 missed "ü"
+                m = key.search(os.fsdecode(fh.read(1 << 16)))
         except OSError:
             continue
         if m and os.path.normcase(os.path.join(folder, m.group(1))) == os.path.normcase(os.path.join(folder, name)):
@@ -1966,7 +2048,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
     if shape is None and dtype is None and _pair_header(path):  # the voxels of a NIfTI pair (SPM's .hdr/.img)
         path = _pair_header(path)
         low = path.lower()
-    if shape is None and dtype is None and low.endswith(RAW_EXTENSIONS + (".zraw",)) and _raw_header(path):
+    if shape is None and dtype is None and low.endswith(RAW_EXTENSIONS + _PACKED_RAW) and _raw_header(path):
         path = _raw_header(path)  # the voxels of a MetaImage or NRRD: read through the header that names them
         low = path.lower()
     if low.endswith((".pvd", ".vtm")):  # ParaView's time series or multiblock file: the one .vti it names
@@ -2020,6 +2102,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                 reader.SetFileName(path)
                 reader.ReadImageInformation()
                 fast = _nifti_voxels(path, reader, volume)
+            if fast is None and low.endswith((".mha", ".mhd")):
+                _check_short(path)
             img = sitk.ReadImage(path) if fast is None else None
         except RuntimeError as exc:
             said = str(exc).strip().splitlines()[-1]

@@ -64,6 +64,20 @@ def not_xml_hint(path: str, misnamed: bool = False) -> str:
     for magic, what, todo, named in _MAGIC:
         if head.startswith(magic) and not (misnamed and low.endswith(named)):
             return f"; it is {what}: {todo}"
+    if head.startswith(b"PK\x03\x04"):  # a zip: NumPy's savez (was "not valid XML: not well-formed" alone)
+        import zipfile
+
+        try:
+            with zipfile.ZipFile(path) as z:
+                arrays = [n[:-4] for n in z.namelist() if n.endswith(".npy")]
+        except (OSError, zipfile.BadZipFile):
+            arrays = []
+        if arrays:
+            shown = ", ".join(map(repr, arrays[:5])) + (f" and {len(arrays) - 5} more" if len(arrays) > 5 else "")
+            return (f"; it is a NumPy .npz archive of {len(arrays)} array{'s' if len(arrays) > 1 else ''} ({shown}): "
+                    f"rcq reads one volume as .npy, indexed [x, y, z]: np.save('scan.npy', "
+                    f"np.load({os.path.basename(path)!r})[{arrays[0]!r}]), then rcq render scan.npy --spacing X,Y,Z")
+        return "; it is a zip archive: unpack it (a DICOM series: give its folder, or one of its files)"
     return ""
 
 
@@ -307,8 +321,10 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     ``box_filter``: every sensor's film of the scene file given ``<rfilter type="box"/>`` in place of its own
     (:func:`_box_filters`). ``media_only``: the scene file's shapes that are no medium's boundary left out, with
     the area lights they carry (:func:`_media_only`)."""
+    from rcq.backend import require_variant
     from rcq.io.volfile import check_vol
 
+    require_variant("load_scene")  # (Mitsuba's "No variant was set!" after rcq's checks, or a TypeError)
     path = os.fsdecode(os.fspath(path))  # a pathlib.Path from Python (mi.load_file takes a str only)
     defines = {k: str(v) for k, v in (defines or {}).items()}
     check_defines(path, defines)
@@ -530,6 +546,31 @@ def _film_side_values(path: str):
     if {"crop_offset_x", "crop_offset_y", "crop_width", "crop_height"} & set(ints):
         return ints.get("width"), ints.get("height"), "crop"  # the window is scaled with the film by _resized
     return ints.get("width"), ints.get("height")
+
+
+def film_size_flags(path: str, width: int, height: int) -> str | None:
+    """The ``-D`` flags that make the scene's film ``width`` x ``height`` pixels where its XML writes the film's
+    sides as defaults (``$res`` x ``$res``: the bundled scenes; ``$width`` x ``$res``, ``width`` defaulting to
+    ``$res``: rcq scene's), e.g. ``-D res=128``; None where it does not (numbers, a crop window) or such a film
+    cannot take that size (a ``$res`` x ``$res`` film is square)."""
+    import re
+
+    sides = _film_side_values(path)
+    if sides is None or len(sides) != 2 or not all(isinstance(v, str) for v in sides):
+        return None
+    names = [re.fullmatch(r"\s*\$(\w+)\s*", v) for v in sides]
+    if not all(names):
+        return None
+    wn, hn = (m.group(1) for m in names)
+    defaults = scene_parameters(path)
+    if wn not in defaults or hn not in defaults:
+        return None
+    follows = wn == hn or (defaults.get(wn) or "").strip() == f"${hn}"  # the width is the height's default
+    if follows and width == height:
+        return f"-D {hn}={height}"
+    if wn == hn:
+        return None
+    return f"-D {wn}={width} -D {hn}={height}"
 
 
 def _xml_text(path: str) -> str:

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -186,6 +187,17 @@ class LinearTF:
         try:
             pts = np.array(self.points, dtype=np.float64)
         except (TypeError, ValueError) as exc:
+            rows = self.points if isinstance(self.points, (list, tuple)) else None
+            for i, row in enumerate(rows or ()):  # a row of another length, or a string in one: named (was NumPy's
+                # "setting an array element with a sequence. The requested array has an inhomogeneous shape ...")
+                try:
+                    vals = np.array(row, dtype=np.float64)
+                except (TypeError, ValueError):
+                    raise OptionError(f"transfer function: 'points' row {i + 1} ({row!r}) must be 5 numbers (value "
+                                      "r g b alpha)") from None
+                if vals.shape != (5,):
+                    raise OptionError(f"transfer function: 'points' row {i + 1} ({row!r}) has {vals.size} numbers; "
+                                      "each row is 5: value r g b alpha") from None
             raise OptionError(f"transfer function: 'points' must be numbers: {exc}") from None
         if pts.ndim != 2 or pts.shape[1] != 5 or pts.shape[0] < 1:
             raise OptionError(
@@ -558,7 +570,12 @@ def _curve(name: str, rows, width: int) -> np.ndarray:
                           f"value {arr[k + 1, 0]:g}, is not above row {k + 1}, value {arr[k, 0]:g}; got "
                           f"{arr[:, 0].tolist()})")
     check_float32_distinct(arr[:, 0], f"'{name}'")
-    _check_unit(f"the colours or opacities of '{name}'", arr[:, 1:])
+    out = np.flatnonzero(np.any((arr[:, 1:] < 0) | (arr[:, 1:] > 1), axis=1))
+    if out.size:  # the row as written (was "'the colours or opacities of 'opacity'' must lie in [0, 1]", all rows)
+        i = int(out[0])
+        what = "colour" if width == 4 else "opacity" if width == 2 else "values"
+        raise OptionError(f"transfer function: '{name}' row {i + 1} (value {arr[i, 0]:g}): its {what} must lie in "
+                          f"[0, 1] (got {', '.join(f'{v:g}' for v in arr[i, 1:])})")
     return arr
 
 
@@ -691,6 +708,17 @@ _JSON_KEYS = {"linear": ("points",), "window": ("lo", "hi", "color", "alpha", "o
 _JSON_NOTES = ("name", "description", "source", "comment")
 
 
+def untyped_hint(obj) -> str:
+    """What a JSON value that is no TF object is short of, where it holds a linear TF's rows: a bare list of
+    5-number rows, or an object with ``points`` and no ``type`` (review89: said as "must be an object with a
+    'type' of ..." and "a preset needs a 'tf'", the rows not seen); else ``""``."""
+    rows = obj.get("points") if isinstance(obj, dict) and "type" not in obj else obj if isinstance(obj, list) else None
+    if isinstance(rows, str) or (isinstance(rows, list) and rows and all(isinstance(r, list) for r in rows)):
+        return ("; it holds a linear TF's control points without its type: write {\"type\": \"linear\", \"points\": "
+                "[[value, r, g, b, alpha], ...]}")
+    return ""
+
+
 def from_json(obj: dict) -> TransferFunction:
     """A TF from its JSON form (see the module docstring)."""
     kinds = "'linear', 'window', 'levoy', 'color_opacity', 'colormap', 'window_level'"
@@ -707,7 +735,7 @@ def from_json(obj: dict) -> TransferFunction:
                           "property, which rcq render --preset reads for a scan (with its shading); for a scene, "
                           "write one with it: rcq scene SCAN --preset FILE -o scene.xml")
     if not isinstance(obj, dict) or "type" not in obj:
-        raise OptionError(f"transfer function JSON must be an object with a 'type' of {kinds}")
+        raise OptionError(f"transfer function JSON must be an object with a 'type' of {kinds}{untyped_hint(obj)}")
     kind = obj["type"]
     takes = _JSON_KEYS.get(kind) if isinstance(kind, str) else None
     stray = sorted(set(obj) - set(takes) - {"type"} - set(_JSON_NOTES)) if takes is not None else []
@@ -728,6 +756,8 @@ def from_json(obj: dict) -> TransferFunction:
             return window_level_tf(obj["window"], obj["level"], **kw)
         if kind == "linear":
             pts = obj["points"]
+            if isinstance(pts, str):  # the inline form, "v r g b a; v r g b a" (tf_points' own): its rows
+                pts = parse_points(pts).tolist()
             try:
                 x = np.asarray(pts, dtype=np.float64)[:, 0] if np.ndim(pts) == 2 else None
             except (TypeError, ValueError, IndexError):
@@ -746,8 +776,24 @@ def from_json(obj: dict) -> TransferFunction:
     raise OptionError(f"transfer function 'type' must be one of {kinds} (got {kind!r})")
 
 
+#: a table of control points a user writes from a spreadsheet or a script: no TF format rcq (or VTK, ParaView,
+#: Slicer) reads, said as such with the forms that are (was "is not valid JSON: Expecting value: line 1 column 1")
+TABLE_SUFFIXES = (".csv", ".tsv", ".txt")
+
+
+def table_hint(path: str, what: str, inline: str = 'tf=linear with tf_points="value r g b alpha; ..."') -> str:
+    """The refusal of a table of control points (``tf.csv``) as a TF file, ``what`` the parameter, ``inline``
+    how to give its rows instead."""
+    return (f"{what} {path!r} is a table ({os.path.splitext(path)[1]}), which rcq does not read as a transfer "
+            "function: write its rows as a JSON TF, {\"type\": \"linear\", \"points\": [[value, r, g, b, alpha], "
+            "...]} (or a color_opacity, colormap or window_level one, README 'Your own data'), or give them inline: "
+            + inline)
+
+
 def load(path: str) -> TransferFunction:
     """Read a TF from a JSON file."""
+    if path.lower().endswith(TABLE_SUFFIXES):
+        raise OptionError(table_hint(path, "transfer-function file 'tf' ="))
     if path.lower().endswith(".vp"):
         raise OptionError(f"transfer-function file 'tf' = {path!r} is a 3D Slicer volume property (.vp), which rcq "
                           "render --preset reads for a scan; for a scene, write one with it: rcq scene SCAN "

@@ -77,12 +77,18 @@ def _numbers(line: str, where: str, what: str, width: int) -> np.ndarray:
 
 def _unique(rows: np.ndarray) -> np.ndarray:
     """Values made strictly increasing as Slicer makes them (``HigherAndUnique``: a repeated value, a step,
-    is nudged up), in float32 steps, the kernel's."""
+    is nudged up), in float32 steps, the kernel's: to the next float32 value the kernel tells apart, past the
+    subnormal numbers its backend flushes to 0 (a step at 0, two ParaView RGBPoints at 0, went to 1.4e-45,
+    which the kernel reads as 0: refused as two points at one float32 value the user never wrote)."""
     rows = rows.copy()
+    tiny = float(np.finfo(np.float32).tiny)
     for i in range(1, len(rows)):
         prev = rows[i - 1, 0]
         if rows[i, 0] <= prev:
-            rows[i, 0] = float(np.nextafter(np.float32(prev), np.float32(np.inf)))
+            up = float(np.nextafter(np.float32(prev), np.float32(np.inf)))
+            if 0.0 < abs(up) < tiny:  # a subnormal: the smallest normal above 0, or 0 itself above a negative
+                up = tiny if up > 0 else 0.0
+            rows[i, 0] = up
     return rows
 
 
@@ -255,6 +261,17 @@ def from_paraview(obj, where: str, name: str | None = None) -> dict:
         raise OptionError(f"{where}: ParaView preset {name!r}: 'Points' must be x, opacity, midpoint, sharpness per "
                           f"point (got {op.size} numbers)")
     op = op.reshape(-1, 4)
+    # the points as the file has them, before they are sorted (a NaN sorted last was named as the last row of
+    # "'color'", an opacity of 1.5 as "'the colours or opacities of 'opacity'' must lie in [0, 1]")
+    for key, nodes, cols, what in (("RGBPoints", rgb, 4, "colour"), ("Points", op, 2, "opacity")):
+        for i, node in enumerate(nodes):
+            said = ", ".join(f"{v:g}" for v in node)
+            if not np.all(np.isfinite(node)):
+                raise OptionError(f"{where}: ParaView preset {name!r}: {key!r} point {i + 1} ({said}) holds a number "
+                                  "that is not finite")
+            if np.any((node[1:cols] < 0) | (node[1:cols] > 1)):
+                raise OptionError(f"{where}: ParaView preset {name!r}: {key!r} point {i + 1} (x {node[0]:g}): its "
+                                  f"{what} must lie in [0, 1] (got {', '.join(f'{v:g}' for v in node[1:cols])})")
     for i, (x, _, mid, sharp) in enumerate(op):
         _check_shape(i, f"{x:g}", mid, sharp, where, f"ParaView preset {name!r}: opacity")
     what = f"ParaView preset {name!r}"
@@ -365,6 +382,22 @@ def read_xml(path: str, name: str | None = None) -> dict:
                               "numbers") from None
         if rows.size == 0:
             raise OptionError(f"{path}: ParaView ColorMap {cmap!r} has no Point")
+        # each Point as the file has it, before sorting (a missing r was "'color' must be finite (row 2: [0.0,
+        # nan, ...])", an o of 1.5 "'opacity' row 2 (value 0): ...", the file and the map unnamed)
+        same_o = bool(np.all(rows[:, 4] == rows[0, 4]))  # one o for all: ParaView's o="1", which it reads not
+        for i, p in enumerate(e.iter("Point")):
+            for k in ("x", "r", "g", "b"):
+                if p.get(k) is None:
+                    raise OptionError(f"{path}: ParaView ColorMap {cmap!r}: its Point {i + 1} has no {k!r} (each "
+                                      "Point needs x, r, g, b, and o for an opacity curve)")
+            x = rows[i, 0]
+            if not np.all(np.isfinite(rows[i, :4])) or (p.get("o") is not None and not np.isfinite(rows[i, 4])):
+                raise OptionError(f"{path}: ParaView ColorMap {cmap!r}: its Point {i + 1} holds a number that is "
+                                  f"not finite (x, r, g, b, o = {', '.join(f'{v:g}' for v in rows[i])})")
+            for k, v in zip(("r", "g", "b", "o"), rows[i, 1:], strict=True):
+                if not 0.0 <= v <= 1.0 and not (k == "o" and (p.get("o") is None or same_o)):
+                    raise OptionError(f"{path}: ParaView ColorMap {cmap!r}: its Point {i + 1} (x = {x:g}) has {k} = "
+                                      f"{v:g}; colours and opacities lie in [0, 1]")
         # ParaView reads no opacity from its XML colour maps (ConvertLegacyColorMapXMLToJSON: x, r, g, b) and
         # writes o="1" on every Point (SaveColorMap): no 'o', or one 'o' for all, is a map of colours only, and
         # takes ParaView's default opacity ramp, as in ParaView; 'o' that varies is an opacity curve meant

@@ -102,12 +102,13 @@ def names() -> list[str]:
 def from_json(obj: dict, where: str = "preset") -> Preset:
     """A preset from its JSON object; a bare TF object (with a ``type``) is a preset in data units."""
     if not isinstance(obj, dict):
-        raise OptionError(f"{where}: a preset must be a JSON object")
+        raise OptionError(f"{where}: a preset must be a JSON object{transfer.untyped_hint(obj)}")
     if "type" in obj and "tf" not in obj:
         obj = {"name": where, "tf": obj, "units": obj.get("units", "data")}
         obj["tf"] = {k: v for k, v in obj["tf"].items() if k != "units"}
     if "tf" not in obj:
-        raise OptionError(f"{where}: a preset needs a 'tf' (a transfer function's JSON form)")
+        raise OptionError(f"{where}: a preset needs a 'tf' (a transfer function's JSON form)"
+                          f"{transfer.untyped_hint(obj)}")
     stray = sorted(set(obj) - set(PRESET_KEYS))
     if stray:  # a misspelt "units" would leave the preset in data units, silently
         raise OptionError(f"{where}: unknown key(s) {', '.join(map(repr, stray))}; a preset takes "
@@ -143,7 +144,10 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
                     opacity_unit_paraview=paraview, log_scale=bool(log),
                     log_nodes=log if isinstance(log, dict) else None)
     if units == "data":
-        transfer.from_json(preset.tf)  # validate now, with the file's name in the error
+        try:  # validated now, with the file's name in the error (review89: it was said without it)
+            transfer.from_json(preset.tf)
+        except OptionError as exc:
+            raise OptionError(f"{where}: {exc}") from None
     elif preset.tf.get("type") not in ("linear", "color_opacity", "colormap"):
         raise OptionError(f"{where}: percentile units work with TFs of type 'linear', 'color_opacity' or "
                           f"'colormap' (got {preset.tf.get('type')!r})")
@@ -264,6 +268,9 @@ def _named(name_or_path: str) -> Preset:
     """A preset file (rcq's JSON, 3D Slicer's, ParaView's) or a bundled preset by name (:func:`load`)."""
     if name_or_path.lower().endswith(foreign.SUFFIXES) or foreign.split_name(name_or_path)[1] is not None:
         return from_json(foreign.read(name_or_path), where=name_or_path)  # 3D Slicer's and ParaView's files
+    if name_or_path.lower().endswith(transfer.TABLE_SUFFIXES):
+        raise OptionError(transfer.table_hint(name_or_path, "preset file", "--raycast tf=linear --raycast "
+                                              "'tf_points=value r g b alpha; ...'"))
     if name_or_path.endswith(".json") or os.sep in name_or_path:
         obj = read_json(name_or_path, "preset file")
         if foreign.is_foreign(obj):  # a ParaView preset file, a Slicer JSON volume property
