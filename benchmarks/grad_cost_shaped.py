@@ -9,7 +9,10 @@ intersections with the shape (``rcq.march.extent``) rather than the box test:
   degrees about y and 20 about x (``to_world`` on the volume), under a constant sky;
 * ``cube``: the same grid in a ``cube`` shape stretched (1.1, 0.9, 1.0) and rotated 25 degrees about z
   (not the grid's box: a mesh walked by ray tracing, 12 triangles);
-* ``box``: the same grid in a ``cube`` on its own box (the box test: no ray tracing), the reference.
+* ``box``: the same grid in a ``cube`` on its own box (the box test: no ray tracing), the reference;
+* ``torus`` (not in the default ``--cases``): the same grid in a torus mesh (``scenes/generate.py``'s
+  ``torus_obj``, R 0.55, r 0.3, 48 x 24 quads, written to a temporary folder) turned 80 degrees about x:
+  non-convex, a ray through the sides of its hole has two pieces (review93).
 
 Perspective camera, ``--res`` squared, 1 spp; the gradient of the grid's data (``mi.traverse(scene)``'s
 ``...sigma_t.data``) through ``mi.render(scene, params)`` and ``dr.backward`` of the image's mean squared
@@ -37,6 +40,8 @@ import time
 from common import add_variant, gradient_timers, save_rows
 
 CASES = ("sphere", "cube", "box")
+#: every case :func:`scene_dict` builds (``torus``: a non-convex mesh, two pieces on some rays)
+SHAPES = (*CASES, "torus")
 
 
 #: ``--tf``: a linear TF over the blobs' values (0 to 1), whose colours and opacities are differentiated
@@ -52,6 +57,8 @@ def scene_dict(shape: str, res: int, n: int = 64, tf: bool = False) -> dict:
     import rcq.scenes.generate as gen
 
     T = mi.ScalarTransform4f
+    if shape not in SHAPES:
+        raise ValueError(f"shape: one of {', '.join(SHAPES)}, not {shape!r}")
     data = gen.absorb((n, n, n)).astype(np.float32)
     if shape == "box":
         grid_to_world = T().translate([-1, -1, -1]).scale(2)
@@ -60,6 +67,14 @@ def scene_dict(shape: str, res: int, n: int = 64, tf: bool = False) -> dict:
         grid_to_world = (T().rotate([1, 0, 0], 20).rotate([0, 1, 0], 30).translate([-0.8, -0.8, -0.8])
                          .scale(1.6))
         shape_to_world = T() if shape == "sphere" else T().rotate([0, 0, 1], 25).scale([1.1, 0.9, 1.0])
+    if shape == "torus":
+        import os
+        import tempfile
+
+        path = os.path.join(tempfile.mkdtemp(prefix="rcq-torus-"), "torus.obj")
+        held = {"type": "obj", "filename": gen.torus_obj(path, R=0.55, r=0.3), "to_world": T().rotate([1, 0, 0], 80)}
+    else:
+        held = {"type": "sphere" if shape == "sphere" else "cube", "to_world": shape_to_world}
     return {
         "type": "scene",
         "integrator": {"type": "raycast", "id": "integrator",
@@ -72,8 +87,7 @@ def scene_dict(shape: str, res: int, n: int = 64, tf: bool = False) -> dict:
         },
         "env": {"type": "constant", "radiance": {"type": "rgb", "value": [1.0, 0.8, 0.6]}},
         "medium_shape": {
-            "type": "sphere" if shape == "sphere" else "cube",
-            "to_world": shape_to_world,
+            **held,
             "bsdf": {"type": "null"},
             "interior": {
                 "type": "heterogeneous", "albedo": 0.0, "scale": 1.0 if tf else 6.0,
@@ -207,7 +221,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=SHAPES)
     ap.add_argument("--kernels", action="store_true", help="print the kernel history of the forward and the gradients")
     ap.add_argument("--tf", action="store_true", help="TF mode: the gradient of the TF's colours and opacities")
     ap.add_argument("--json", default="results-grad-cost-shaped.json")

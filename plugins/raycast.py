@@ -516,8 +516,21 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             self._rendering.depth = 1
             self._finals, self._keeping, self._pieces = ([] if replay else None), keep, pieces
             _outer_binding_starts()
+            # a medium in a shape that is not its grid's box: the march's pieces a ray guessed, checked after the
+            # render's kernel (VolumeRenderer.guess_pieces) instead of counted before it
+            self.renderer._piece_checks = [] if self.renderer.guess_pieces else None
             try:
                 image = super().render(scene, sensor, seed, spp, develop, evaluate)
+                if self.renderer._piece_checks:
+                    if not evaluate:  # (mi.render's op asks for none): the render's kernel run now, its counts with it
+                        dr.eval()
+                    if not self.renderer.pieces_as_guessed():
+                        # a guess that was not the count (the camera or the shape moved): the image again, its pieces
+                        # counted first as before, its rays' final states (and pieces) in place of the first's
+                        self._finals = [] if replay else None
+                        _outer_binding_starts()
+                        image = super().render(scene, sensor, seed, spp, develop, evaluate)
+                self.renderer._piece_checks = None
                 if replay and len(self._finals) != 1:  # samples_per_pass: Mitsuba's passes, their own seeds
                     op._rcq_passes = len(self._finals)
                 elif (keep or pieces) and self._finals[0] and _room_to_keep(op, self._finals[0],
@@ -531,6 +544,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 self._rendering.depth = 0
                 self._finals = None
                 self.renderer.sensor = None
+                self.renderer._piece_checks = None
 
     @_one_thread_at_a_time
     def sample(self, scene, sampler, ray, medium=None, active=True):

@@ -24,6 +24,7 @@ directions come from one seed per ray shared by the volumes.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import math
@@ -50,10 +51,12 @@ from rcq.march.extent import (
     camera_outside_medium_message,
     clip_in_medium,
     clip_in_medium_message,
+    convex_shape,
     escapes_to_zero,
     first_segment_maxt,
     media_pieces,
     medium_intervals,
+    most_pieces,
     point_inside_shape,
     sensor_position,
     sensor_ray_origins,
@@ -568,6 +571,12 @@ class VolumeRenderer:
         #: (scene, sensor, its medium, the grids' placement, pose) whose camera :meth:`_warn_camera_outside`
         #: checked
         self._camera_checked: set = set()
+        #: (scene, shape, sensor, camera inside) -> the most pieces a ray had in the shape, in each of the last
+        #: renders that counted them (a deque; :meth:`_shape_pieces`)
+        self._piece_counts: dict = {}
+        #: while the plugin's render checks the guesses after its kernel (:meth:`pieces_as_guessed`): the
+        #: ``(count, guess, key)`` of each march that guessed its number of pieces; None: every march counts
+        self._piece_checks: list | None = None
 
     def _sensor(self, scene):
         """The sensor being rendered (:attr:`sensor`), else the scene's first (None without sensors)."""
@@ -1248,7 +1257,7 @@ class VolumeRenderer:
             if intervals is None:
                 g = plan.grid
                 inside0 = sensor_medium is not None and sensor_medium.ptr == g.medium.ptr
-                intervals = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
+                intervals = self._shape_pieces(scene, g, ray, active, inside0)
             if keep is not None:
                 keep["intervals"] = intervals
         else:
@@ -1263,6 +1272,58 @@ class VolumeRenderer:
         C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
                             intervals=intervals, replay=replay, keep=keep, outside=outside, lift=lift)
         return C, T, L_env, steps
+
+    #: the pieces of the rays inside a medium's shape that is not its grid's box (:meth:`trace`), in a render
+    #: that checks them after its kernel (the plugin's ``render``, :meth:`pieces_as_guessed`): their number
+    #: (the most a ray has: the march's unrolled pieces) is guessed, the most found for the same shape and
+    #: sensor in its last :attr:`PIECE_MEMORY` renders, else 1 for a convex shape
+    #: (:func:`rcq.march.extent.convex_shape`), and the march's own walk counts them in its kernel, instead of
+    #: a walk that counts them first, read back before the march is built (a wait for its kernel: 0.7 ms a
+    #: frame on the 256^2 sphere of benchmarks/grad_cost_shaped.py, 8 to 20 ms on its 12-triangle cube mesh and
+    #: on a torus mesh; review93). More pieces than a ray has are empty, marched by none of its lanes: the same
+    #: image bit for bit. A guess below the count (a camera moved so that rays cross a torus's tube twice)
+    #: renders again, counted. False: counted every time (the code before)
+    guess_pieces = True
+    #: how many renders' counts a guess remembers (the torus of benchmarks/review93_frames.py has 3 pieces on
+    #: some rays in 13 of 40 frames, 2 in the others: float rounding at its mesh's edges)
+    PIECE_MEMORY = 16
+
+    def _shape_pieces(self, scene, g: Grid, ray, active, inside0: bool) -> list:
+        """:func:`rcq.march.extent.medium_intervals` of the rays in the shape of ``g``, their number guessed
+        (:attr:`guess_pieces`) where a check follows (:attr:`_piece_checks` a list), else counted."""
+        key = (id(scene), id(g.shape), id(self._sensor(scene)), bool(inside0))
+        guess = None
+        if self._piece_checks is not None and self.guess_pieces:
+            seen = self._piece_counts.get(key)
+            guess = max(seen) if seen else (1 if convex_shape(g.shape) else None)
+        if guess is None:
+            intervals = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
+            self._remember_pieces(key, len(intervals))
+            return intervals
+        intervals, count = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0,
+                                            k_max=guess, counts=True)
+        # an output of the march's kernel (the walk that finds the pieces counts them), read after it
+        dr.schedule(count)
+        self._piece_checks.append((count, guess, key))
+        return intervals
+
+    def _remember_pieces(self, key, k: int) -> None:
+        if len(self._piece_counts) >= 256 and key not in self._piece_counts:  # many scenes and sensors: forget
+            self._piece_counts.clear()
+        self._piece_counts.setdefault(key, collections.deque(maxlen=self.PIECE_MEMORY)).append(k)
+
+    def pieces_as_guessed(self) -> bool:
+        """After a render that guessed the number of pieces (:attr:`guess_pieces`, evaluated): whether each
+        guess was at least the count the walk found (read back: the render's kernel has run), the counts
+        remembered for the next render; False: an image marched with too few pieces (some dropped), to be
+        rendered again counted. Ends the checks (:attr:`_piece_checks` None)."""
+        checks, self._piece_checks = self._piece_checks, None
+        right = True
+        for count, guess, key in checks or ():
+            found = most_pieces(count)
+            self._remember_pieces(key, found)
+            right = right and found <= guess
+        return right
 
     def _warn_camera_outside(self, scene, sensor_medium) -> None:
         """Once per scene and sensor: a camera inside a volume's shape whose sensor names another medium (or

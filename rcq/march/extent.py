@@ -129,20 +129,58 @@ def medium_box(medium, shapes, ray):
     return t_in, t_out
 
 
-def medium_intervals(scene, shape, medium, o, d, maxt, active, inside0=False, k_max: int | None = None):
+def medium_intervals(scene, shape, medium, o, d, maxt, active, inside0=False, k_max: int | None = None,
+                     counts: bool = False):
     """The pieces ``[(t_in, t_out), ...]`` of the rays ``o + t d`` where the medium is, in ray order
     (an empty piece has ``t_in > t_out``).
 
     ``k_max``: how many pieces to keep per ray; None counts them first (one
-    more walk) so that none is dropped.
+    more walk, its count read back: a wait for its kernel) so that none is dropped.
+    ``counts``: ``(pieces, count)`` instead, ``count`` (``mi.UInt32``, lazy) how many pieces each ray has, kept
+    or not (:func:`most_pieces` of it above ``k_max``: some were dropped).
     """
     shape_ptr = mi.ShapePtr(shape)
     if k_max is None:
         _, _, count = _walk(scene, shape_ptr, o, d, maxt, active, inside0, 1)
-        k_max = max(int(dr.max(count)[0]) if dr.width(count) else 0, 1)
-    t_in, t_out, _ = _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max)
+        k_max = most_pieces(count)
+    t_in, t_out, count = _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max)
     box_in, box_out = medium_box(medium, [shape], mi.Ray3f(o, d))
-    return [(dr.maximum(t_a, box_in), dr.minimum(t_b, box_out)) for t_a, t_b in zip(t_in, t_out, strict=True)]
+    pieces = [(dr.maximum(t_a, box_in), dr.minimum(t_b, box_out)) for t_a, t_b in zip(t_in, t_out, strict=True)]
+    return (pieces, count) if counts else pieces
+
+
+def most_pieces(count) -> int:
+    """The most pieces a ray has, at least 1: the ``k_max`` that :func:`medium_intervals` counts (read back)."""
+    return max(int(dr.max(count)[0]) if dr.width(count) else 0, 1)
+
+
+def convex_shape(shape, rtol: float = 1e-6, limit: int = 1 << 20) -> bool:
+    """Whether ``shape`` is convex, so that a ray meets its inside in one piece (in exact arithmetic: float
+    rounding at a grazing ray may still give two, which the caller must allow for): a ``sphere``, or a mesh
+    every vertex of which lies on one side of every face's plane (within ``rtol`` of the mesh's size; a mesh
+    of more than ``limit`` vertex-face pairs is not looked at: False). False for any other shape."""
+    name = shape.class_name()
+    if name == "Sphere":
+        return True
+    if not shape.is_mesh():
+        return False
+    params = mi.traverse(shape)
+    if "vertex_positions" not in params or "faces" not in params:
+        return False
+    v = np.array(params["vertex_positions"], dtype=np.float64).reshape(-1, 3)
+    f = np.array(params["faces"], dtype=np.int64).reshape(-1, 3)
+    if len(v) < 4 or len(f) < 4 or len(v) * len(f) > limit:
+        return False
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    n = np.cross(b - a, c - a)
+    norm = np.linalg.norm(n, axis=1)
+    keep = norm > 0.0
+    n, a = n[keep] / norm[keep, None], a[keep]
+    if not len(n):
+        return False
+    side = np.einsum("fk,fvk->fv", n, v[None, :, :] - a[:, None, :])  # each vertex's height over each face
+    tol = rtol * max(float(np.abs(v).max()), 1e-30)
+    return bool(np.all((side.max(axis=1) <= tol) | (side.min(axis=1) >= -tol)))
 
 
 def transition_table(scene, media) -> list:
@@ -223,7 +261,7 @@ def media_pieces(scene, media, o, d, maxt, active, start=-1, k_max: int | None =
     table = transition_table(scene, media)
     if k_max is None:
         *_, count = _walk_media(scene, table, o, d, maxt, active, start, 1)
-        k_max = max(int(dr.max(count)[0]) if dr.width(count) else 0, 1)
+        k_max = most_pieces(count)
     t_in, t_out, which, _ = _walk_media(scene, table, o, d, maxt, active, start, k_max)
     ray = mi.Ray3f(o, d)
     boxes = [medium_box(m, shapes[v] if shapes else (), ray) for v, m in enumerate(media)]
