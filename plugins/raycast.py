@@ -171,6 +171,14 @@ def _as_int(value) -> int | None:
         return None
 
 
+def _rays_spp(op) -> int:
+    """The samples a pixel of the rays of render op ``op``'s image: the count its render noted (``_rcq_spp``), else
+    ``mi.render``'s ``spp`` (0: the sensor's sampler's count now). Before review91 the op's spp alone: an image
+    rendered at the sensor's count (spp not given) and a render at another ``spp`` before its derivative (which
+    sets the sampler's count for good) gave the derivative of an image of that other count (1.3e-3 off)."""
+    return getattr(op, "_rcq_spp", 0) or op.spp[0]
+
+
 class _Held:
     """A traversed value as a key part: its JIT variables' indices, the variables held (an in-place write
     into a held variable copies it: a new index, and an index is not handed out again while held;
@@ -342,7 +350,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         self._refuse_underived(scene, params)
         op, _ = self._calling_render_op(scene, sys._getframe(1), "forward", sensor, params)
         if op is not None:  # mi.render's op: the derivative of the image it rendered, its rays
-            seed, spp = op.seed[0], op.spp[0]
+            seed, spp = op.seed[0], _rays_spp(op)
         with dr.suspend_grad():
             film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
             with dr.resume_grad():
@@ -369,7 +377,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         op, kept = self._calling_render_op(scene, sys._getframe(1), "backward", sensor, params)
         final = None
         if op is not None:
-            seed, spp = op.seed[0], op.spp[0]
+            seed, spp = op.seed[0], _rays_spp(op)
         with dr.suspend_grad():
             film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
             if kept is not None:  # (the key read with _rays' samples a pixel)
@@ -500,6 +508,11 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             _outer_binding_starts()
             try:
                 image = super().render(scene, sensor, seed, spp, develop, evaluate)
+                if replay:
+                    # the samples a pixel its rays were made with (Mitsuba's render sets the sampler's count to
+                    # mi.render's spp where one is given, for good): the derivative's rays, whatever renders at
+                    # another count before it (review91)
+                    op._rcq_spp = op.sensor.sampler().sample_count()
                 if replay and len(self._finals) != 1:  # samples_per_pass: Mitsuba's passes, their own seeds
                     op._rcq_passes = len(self._finals)
                 elif (keep or pieces) and self._finals[0] and _room_to_keep(op, self._finals[0],

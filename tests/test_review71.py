@@ -258,14 +258,12 @@ def _change_sensor(scene, params):
     params.update()
 
 
-def _change_spp(scene, params):
-    scene.sensors()[0].sampler().set_sample_count(3)  # 3 rays a pixel now, 2 when rendered
-
-
 CHANGES = [("data, params.update()", TF, _change_data), ("data in place", {}, _change_in_place),
            ("data assigned, no update", {}, _change_assigned), ("scale", {}, _change_scale),
            ("set_options", TF, _change_option), ("the TF through params", TF, _change_tf),
-           ("the sensor moved", {}, _change_sensor), ("the sensor's sample count", TF, _change_spp)]
+           ("the sensor moved", {}, _change_sensor)]
+# (the sensor's sampler count changed after a render without spp was here: since review91 the backward makes the
+# image's own rays, its count noted at the render, and replays the kept state: tests/test_review83.py)
 
 
 @pytest.mark.parametrize("name,integrator,change", CHANGES, ids=[c[0] for c in CHANGES])

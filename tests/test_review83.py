@@ -55,10 +55,13 @@ def test_two_renders_of_other_spp_then_one_backward(one_thread):
     assert rel <= 1e-6
 
 
-def test_the_sampler_s_count_changed_after_a_render_without_spp_marches_again(one_thread):
-    """``mi.render(scene, params, seed=5)`` (the sampler's 2), then ``sampler.set_sample_count(3)``, then
-    ``dr.backward``: the backward's rays are 3 a pixel (spp 0 takes the sampler's), the kept 2-a-pixel state
-    is not used: 3 marches, the gradient render_backward's at seed 5 after the change, bit for bit."""
+def test_the_sampler_s_count_changed_after_a_render_without_spp_keeps_the_image_s_rays(one_thread):
+    """``mi.render(scene, params, seed=5)`` (the sampler's 2), then ``sampler.set_sample_count(3)`` (or another
+    ``mi.render(..., spp=3)``, which sets it for good), then ``dr.backward``. Review83: the backward's rays were
+    3 a pixel (spp 0 took the sampler's count at the backward), 3 marches, the gradient of a 3-spp image, not of
+    the image rendered. Since review91 the render notes its rays' count: the backward replays the image's own
+    2-a-pixel rays from the kept state (2 marches), the gradient render_backward's at seed 5 and 2 spp (the
+    image's) bit for bit, whatever the count now."""
     scene = _scene(TF)
     n = _counted(scene)
     params = _params(scene, ["data"])
@@ -66,10 +69,8 @@ def test_the_sampler_s_count_changed_after_a_render_without_spp_marches_again(on
     scene.sensors()[0].sampler().set_sample_count(3)
     dr.backward(dr.sum(img * _weights(), axis=None))
     got = _grads(params, ["data"])
-    assert n[0] == 3
-    s2 = _scene(TF)
-    s2.sensors()[0].sampler().set_sample_count(3)
-    assert _equal(got, _direct(s2, ["data"], _weights(), SEED))
+    assert n[0] == 2
+    assert _equal(got, _direct(_scene(TF), ["data"], _weights(), SEED, spp=2))
 
 
 def _change_sun(scene):

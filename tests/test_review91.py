@@ -1,0 +1,90 @@
+"""Review 91: a Mitsuba/Dr.Jit user optimising through ``raycast`` the tutorial way (``mi.traverse``,
+``mi.ad.Adam``, ``mi.render(scene, params, seed=it)``, ``dr.backward`` / ``dr.forward_to``)."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+T = mi.ScalarTransform4f
+KEY = "medium.interior_medium.sigma_t.data"
+RES = 32
+
+
+def _blob(n=16):
+    """A smooth Gaussian blob on a floor of 0.05 (no voxel near the clamp at 0, where a central difference of
+    a step h would straddle the kink)."""
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1) - 0.5
+    return (np.exp(-(x ** 2 + y ** 2 + z ** 2) / 0.08) + 0.05).astype(np.float32)
+
+
+def _scene(sample_count=4):
+    """Physical absorption (albedo 0) in a cube under a constant environment, one 32^2 camera whose
+    ``independent`` sampler takes ``sample_count`` samples a pixel; jitter on (the rays' sample offsets are
+    seed-dependent, so another spp gives other rays)."""
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast", "jitter": True},
+        "medium": {"type": "cube", "bsdf": {"type": "null"},
+                   "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": 4.0,
+                                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_blob()[..., None]),
+                                            "to_world": T().translate(-1).scale(2.0)}}},
+        "emitter": {"type": "constant"},
+        "sensor": {"type": "perspective", "fov": 45,
+                   "to_world": T().look_at(target=[0, 0, 0], origin=[0, 0, 4], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": sample_count}}})
+
+
+def _directional_fd(scene, params, base, direction, weights, h=2e-3, seed=7):
+    """d/de sum(weights * mi.render(scene, seed=seed)) at ``base + e * direction``, by central differences of
+    two renders (float64 sums of float32 images), at the sensor's own sample count."""
+    def render(values):
+        params[KEY] = mi.TensorXf(values.astype(np.float32))
+        params.update()
+        return np.array(mi.render(scene, seed=seed), dtype=np.float64)
+
+    out = ((render(base + h * direction) - render(base - h * direction)) / (2 * h) * weights).sum()
+    params[KEY] = mi.TensorXf(base)
+    params.update()
+    return out
+
+
+@pytest.mark.parametrize("mode", ["backward", "forward"])
+def test_a_render_at_another_spp_between_the_image_and_its_derivative_leaves_the_image_s_rays(mode):
+    """A user renders the image to differentiate with the sensor's own sample count
+    (``img = mi.render(scene, params, seed=7)``, spp not given: 4), then a second image at another count
+    before the derivative (``mi.render(scene, params, spp=16, seed=8)``: a loss on two renders, or a preview),
+    then ``dr.backward(sum(w * img))`` (or ``dr.forward_to(img)`` along a direction d of the grid's data).
+
+    Mitsuba's ``render`` sets the sensor's sampler to 16 samples for good, and ``mi.render``'s op holds spp = 0
+    ("the sensor's count") for the first image: the derivative then made rays at 16 samples a pixel. Before:
+    the derivative of another image than the one rendered, silently: <dL/dx, d> = -1099.744 (the central
+    difference of a 16-spp image: -1099.751) against -1098.366 for the image rendered, 1.3e-3 off; the
+    render's kept final state was not used either (its key's spp differed). Now: the rays of the image
+    rendered (its 4 samples a pixel, noted at the render), 6e-6 from the central difference.
+
+    Tolerance: float32 images of values up to 1 differenced at h = 2e-3 carry ~6e-8 / 4e-3 = 1.5e-5 of
+    rounding a pixel, random in sign, ~1e-3 over 3072 weighted pixels (1e-6 of the sum of ~1100); the
+    truncation O(h^2) measured 6e-6 relative; 1e-4 holds both with room and is 13 times below the error."""
+    scene = _scene(sample_count=4)
+    params = mi.traverse(scene)
+    base = np.array(params[KEY])
+    direction = np.random.default_rng(0).uniform(0, 1, base.shape).astype(np.float32)
+    weights = np.random.default_rng(1).uniform(0, 1, (RES, RES, 3)).astype(np.float32)
+    expected = _directional_fd(scene, params, base, direction, weights)
+
+    dr.enable_grad(params[KEY])
+    params.update()
+    if mode == "forward":
+        dr.set_grad(params[KEY], mi.TensorXf(direction))
+    img = mi.render(scene, params, seed=7)
+    other = mi.render(scene, params, spp=16, seed=8)
+    assert scene.sensors()[0].sampler().sample_count() == 16  # Mitsuba's render set it
+    if mode == "backward":
+        dr.backward(dr.sum(img * mi.TensorXf(weights), axis=None))
+        got = float((np.array(dr.grad(params[KEY]), dtype=np.float64) * direction).sum())
+    else:
+        got = float((np.array(dr.forward_to(img), dtype=np.float64) * weights).sum())
+    del other
+    dr.disable_grad(params[KEY])
+    assert abs(got - expected) <= 1e-4 * abs(expected), (got, expected)
