@@ -344,6 +344,30 @@ def coerce(opt: Option, value):
     return int(x) if opt.type == "integer" else x
 
 
+#: mi.traverse's names of a linear TF's control points, which no XML or set_options takes (review91)
+_TRAVERSED_ONLY = ("tf_points_value", "tf_points_color", "tf_points_alpha")
+
+
+def _unknown_hints(unknown) -> str:
+    """What the unknown option names ``unknown`` may have meant, after the list of known ones (review91: a typo,
+    ``set_options(samples_per_voxle=8)``, or mi.traverse's name of a TF's control points given to set_options,
+    was told only the 36 names): the traversal's keys said as such, a near name suggested ("" for none)."""
+    import difflib
+
+    said = []
+    traversed = [k for k in unknown if k in _TRAVERSED_ONLY]
+    if traversed:
+        said.append(f"{', '.join(map(repr, traversed))}: a key of mi.traverse "
+                    f"(params['<integrator id>.{traversed[0]}'] = ...; params.update()), not an option; "
+                    "as an option the control points are tf_points ('value r g b alpha' rows)")
+    for k in unknown:
+        if k not in _TRAVERSED_ONLY:
+            near = difflib.get_close_matches(k, BY_NAME, n=1, cutoff=0.75)
+            if near:
+                said.append(f"{k!r}: did you mean {near[0]!r}?")
+    return f" ({'; '.join(said)})" if said else ""
+
+
 class RaycastOptions:
     """The validated options of one ray-casting configuration.
 
@@ -366,7 +390,7 @@ class RaycastOptions:
                     "sweep --integrator raycast))"
                     ) if tracer else ""
             raise OptionError(f"raycast: unknown option(s) {', '.join(map(repr, unknown))}{hint}; "
-                              f"known: {', '.join(sorted(BY_NAME))}")
+                              f"known: {', '.join(sorted(BY_NAME))}{_unknown_hints(unknown)}")
         given = {k: coerce(BY_NAME[k], v) for k, v in values.items()}
         full = {o.name: given.get(o.name, o.default) for o in OPTIONS}
         object.__setattr__(self, "_values", full)

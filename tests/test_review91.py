@@ -88,3 +88,41 @@ def test_a_render_at_another_spp_between_the_image_and_its_derivative_leaves_the
     del other
     dr.disable_grad(params[KEY])
     assert abs(got - expected) <= 1e-4 * abs(expected), (got, expected)
+
+
+@pytest.mark.parametrize("given,said", [
+    ({"samples_per_voxle": 8}, "('samples_per_voxle': did you mean 'samples_per_voxel'?)"),
+    ({"termintion": 0.0}, "('termintion': did you mean 'termination'?)"),
+    ({"tf_points_alpha": [0.1] * 6}, "('tf_points_alpha': a key of mi.traverse "
+                                     "(params['<integrator id>.tf_points_alpha'] = ...; params.update()), not an "
+                                     "option; as an option the control points are tf_points "
+                                     "('value r g b alpha' rows))"),
+])
+def test_a_mistyped_option_or_a_traversal_key_given_to_set_options_is_named(given, said):
+    """``scene.integrator().set_options(samples_per_voxle=8)`` (a typo), or ``set_options(tf_points_alpha=...)`` (the
+    name mi.traverse shows for a linear TF's opacities). Before: "raycast: unknown option(s) 'samples_per_voxle';
+    known: " and the 36 option names, nothing more. Now the same, then the near name ("did you mean
+    'samples_per_voxel'?"), or, for the traversal's names, that it is a key of mi.traverse and which option holds
+    the control points. The XML's error says the same (one parser; Mitsuba wraps it in a RuntimeError)."""
+    from rcq.errors import OptionError
+
+    scene = _scene()
+    with pytest.raises(OptionError) as e:
+        scene.integrator().set_options(**given)
+    text = str(e.value)
+    assert text.startswith(f"raycast: unknown option(s) '{next(iter(given))}'; known: "), text
+    assert text.endswith(said), text
+    name = next(iter(given))
+    if name != "tf_points_alpha":
+        with pytest.raises(RuntimeError) as e:  # the XML's parser (Mitsuba's RuntimeError around rcq's message)
+            mi.load_dict({"type": "raycast", name: given[name]})
+        assert said in str(e.value), str(e.value)
+
+
+def test_an_unknown_name_near_none_gets_no_suggestion():
+    """``set_options(zzz=1)``: no option is near; the message ends with the known names, as before."""
+    from rcq.errors import OptionError
+
+    with pytest.raises(OptionError) as e:
+        _scene().integrator().set_options(zzz=1)
+    assert str(e.value).endswith("tf_radius, volume_tf"), str(e.value)
