@@ -557,12 +557,25 @@ class RaycastOptions:
                     if "tf_points_value" in tf_values and "strictly increasing" in str(e):
                         raise OptionError(f"{e}, assigned through 'integrator.tf_points_value' (float32 values: "
                                           "points closer than float32's step there become equal)") from None
-                    given = [f"'integrator.{k}'" for k in ("tf_points_color", "tf_points_alpha") if k in tf_values]
-                    if not given or "must lie in [0, 1]" not in str(e):
+                    # the key whose entry is refused (review91: "r must lie in [0, 1]" named the colours "or" the
+                    # opacities; a NaN from an optimiser's step named neither)
+                    text = str(e)
+                    which = ("tf_points_alpha" if ": alpha must" in text else
+                             "tf_points_color" if any(f": {c} must" in text for c in "rgb") else
+                             "tf_points_value" if "its value must be finite" in text else None)
+                    if which not in tf_values:
                         raise
-                    raise OptionError(f"{e}, assigned through {' or '.join(given)}: an optimiser's step can leave "
-                                      "[0, 1]; clip after each step, before params.update(opt): "
-                                      "opt[key] = dr.clip(opt[key], 0, 1)") from None
+                    if "must lie in [0, 1]" in text:
+                        raise OptionError(f"{e}, assigned through 'integrator.{which}': an optimiser's step can "
+                                          "leave [0, 1]; clip after each step, before params.update(opt): "
+                                          "opt[key] = dr.clip(opt[key], 0, 1)") from None
+                    if "finite" in text and which == "tf_points_value":  # (not differentiable: no optimiser's)
+                        raise OptionError(f"{e}, assigned through 'integrator.{which}'") from None
+                    if "finite" in text:
+                        raise OptionError(f"{e}, assigned through 'integrator.{which}': a NaN or infinity after an "
+                                          "optimiser's step comes from its gradient (a NaN or infinity in the loss, "
+                                          "or the target image); check dr.grad before opt.step()") from None
+                    raise
             else:
                 fields = {f: getattr(tf, f) for f in set(_TF_FIELD.values()) if hasattr(tf, f)}
                 for name, value in tf_values.items():

@@ -126,3 +126,50 @@ def test_an_unknown_name_near_none_gets_no_suggestion():
     with pytest.raises(OptionError) as e:
         _scene().integrator().set_options(zzz=1)
     assert str(e.value).endswith("tf_radius, volume_tf"), str(e.value)
+
+
+def _tf_scene():
+    """The bundled demo (a linear TF of 6 points) at 8^2."""
+    import rcq.scenes
+
+    return mi.load_file(rcq.scenes.path("demo.xml"), f="1", res="8")
+
+
+@pytest.mark.parametrize("key,value,said", [
+    ("integrator.tf_points_alpha", [0, 0, 0.02, float("nan"), 0.6, 0.9],
+     "control point 4 (value 0.55): alpha must be finite (got nan), assigned through 'integrator.tf_points_alpha': "
+     "a NaN or infinity after an optimiser's step comes from its gradient"),
+    ("integrator.tf_points_color", "inf",
+     "control point 3 (value 0.3): r must be finite (got inf), assigned through 'integrator.tf_points_color': "
+     "a NaN or infinity"),
+    ("integrator.tf_points_value", [0, 0.12, float("nan"), 0.55, 0.75, 1],
+     "control point 3: its value must be finite (got nan); control-point values must be finite, assigned through "
+     "'integrator.tf_points_value'"),
+    ("integrator.tf_points_color", "negative",
+     "control point 1 (value 0): r must lie in [0, 1] (got -0.1), assigned through 'integrator.tf_points_color': "
+     "an optimiser's step can leave [0, 1]"),
+])
+def test_a_non_finite_or_out_of_range_tf_entry_through_params_names_its_key(key, value, said):
+    """An optimiser's step that made a TF opacity NaN (a NaN loss), ``params.update(opt)``. Before: "transfer
+    function: control point 4 (value 0.55): alpha must be finite (got nan)", no key named (the range error named
+    one, "assigned through 'integrator.tf_points_color' or 'integrator.tf_points_alpha'", both where the update
+    carried both, as after an earlier refused update). Now the refused key alone is named, with where a NaN
+    comes from; the options and the parameters keep the values in force (the image unchanged, bit for bit)."""
+    from rcq.errors import OptionError
+
+    scene = _tf_scene()
+    params = mi.traverse(scene)
+    before = np.array(mi.render(scene, spp=1, seed=0))
+    if value == "inf":
+        value = mi.Color3f(*(np.array([0.5, 0.5, np.inf, 0.5, 0.5, 0.5], np.float32),) * 3)
+    elif value == "negative":
+        params["integrator.tf_points_alpha"] = mi.Float([0, 0, 0.02, 0.15, 0.6, 0.9])  # carried along, unchanged
+        value = mi.Color3f(*(np.full(6, -0.1, np.float32),) * 3)
+    else:
+        value = mi.Float(value)
+    params[key] = value
+    with pytest.raises(OptionError) as e:
+        params.update()
+    assert said in str(e.value), str(e.value)
+    assert " or 'integrator." not in str(e.value)
+    assert np.array_equal(np.array(mi.render(scene, spp=1, seed=0)), before)
