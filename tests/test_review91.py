@@ -173,3 +173,36 @@ def test_a_non_finite_or_out_of_range_tf_entry_through_params_names_its_key(key,
     assert said in str(e.value), str(e.value)
     assert " or 'integrator." not in str(e.value)
     assert np.array_equal(np.array(mi.render(scene, spp=1, seed=0)), before)
+
+
+@pytest.mark.parametrize("start", ["blob", "flat"])
+def test_a_nan_grid_from_an_optimiser_step_names_the_traversal_key(start):
+    """The tutorial's loop: ``opt[KEY] = params[KEY]``, ``params.update(opt)``, a render, then a step that put a NaN
+    in the grid (``opt[KEY]`` with one voxel NaN: a NaN loss does it) and ``params.update(opt)``;
+    ``mi.render(scene, params)`` refuses it (Dr.Jit's RuntimeError whose ``__cause__`` is rcq's). Before: "the
+    'sigma_t' grid holds 1 NaN/Inf values (first at voxel x,y,z=(5, 4, 3)); clean the data before rendering",
+    which names no key (a user fitting the grid has no file to clean). Now it names mi.traverse's key and where a
+    NaN comes from. ``blob``: the same-shape data are rebound to the grid rcq holds (its own check); ``flat``: a
+    constant start grid is read afresh (the other check)."""
+    from rcq.errors import SceneError
+
+    scene = _scene()
+    params = mi.traverse(scene)
+    if start == "flat":
+        params[KEY] = mi.TensorXf(np.full((16, 16, 16, 1), 0.1, np.float32))
+        params.update()
+    opt = mi.ad.Adam(lr=0.01)
+    opt[KEY] = params[KEY]
+    params.update(opt)
+    dr.backward(dr.mean(mi.render(scene, params, spp=1, seed=0), axis=None))
+    bad = np.array(params[KEY])
+    bad[3, 4, 5, 0] = np.nan
+    opt[KEY] = mi.TensorXf(bad)
+    params.update(opt)
+    with pytest.raises(RuntimeError) as e:
+        mi.render(scene, params, spp=1, seed=1)
+    cause = e.value.__cause__
+    assert isinstance(cause, SceneError), repr(cause)
+    assert str(cause).startswith("the 'sigma_t' grid holds 1 NaN/Inf values (first at voxel x,y,z=(5, 4, 3))"), cause
+    assert f"mi.traverse's '{KEY}'" in str(cause), cause
+    assert "check dr.grad before opt.step()" in str(cause), cause

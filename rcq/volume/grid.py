@@ -616,7 +616,7 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
         return None
     data = data[..., 0]
     extremes = _extremes(data)
-    _check_finite(data, extremes)
+    _check_finite(data, extremes, _traversal_key(old.shape))  # (new data: a params.update())
     _check_float32_range(data, _scale(params), extremes)
     old.lookup = old._rows = None  # free the old storage before the new one is made
     # the medium's constant albedo and phase function read again, as the scale (params.update() of each)
@@ -803,7 +803,13 @@ def _extremes(data: np.ndarray) -> tuple[float, float]:
     return (float(data.min()), float(data.max())) if data.size else (0.0, 0.0)
 
 
-def _check_finite(data: np.ndarray, extremes: tuple | None = None) -> None:
+def _traversal_key(shape) -> str:
+    """mi.traverse's key of the grid of the medium inside ``shape``, quoted, where the shape has an id (a load_dict
+    key, an XML id)."""
+    return f"'{shape.id()}.interior_medium.sigma_t.data'" if shape is not None and shape.id() else "'...sigma_t.data'"
+
+
+def _check_finite(data: np.ndarray, extremes: tuple | None = None, key: str | None = None) -> None:
     # min and max hold a NaN where any value is NaN, and +-Inf where one is: two passes without a temporary
     # (np.isfinite of a 512^3 grid made a 128 MiB mask, 4 s of a loaded machine's 16 s set-up); the mask
     # only where something is not finite, to say where
@@ -816,6 +822,10 @@ def _check_finite(data: np.ndarray, extremes: tuple | None = None) -> None:
         raise SceneError(
             f"the 'sigma_t' grid holds {int(bad.sum())} NaN/Inf values "
             f"(first at voxel x,y,z={idx}); clean the data before rendering"
+            + (f" (where it came through mi.traverse's {key}: after an optimiser's step a NaN or infinity comes "
+               "from its gradient, a NaN or infinity in the loss or the target image; check dr.grad before "
+               "opt.step())"
+               if key else "")
         )
 
 
@@ -878,7 +888,7 @@ def _grid_of(shape, data_format: str) -> Grid:
         if grey is not None:  # a spectral variant's upsampled 3-channel grid of a grey field: that field
             data, device = grey, None
     # mi.traverse's key of the grid, where the shape has an id (a load_dict key, an XML id)
-    key = f"'{shape.id()}.interior_medium.sigma_t.data'" if shape.id() else "'...sigma_t.data'"
+    key = _traversal_key(shape)
     if data.ndim != 4:  # a (Z, Y, X) tensor left by params.update() after Mitsuba's own refusal of it
         raise SceneError(f"the 'sigma_t' grid has shape {tuple(data.shape)}: give mi.traverse's {key} a "
                          "(Z, Y, X, 1) tensor (one channel)")
@@ -896,7 +906,7 @@ def _grid_of(shape, data_format: str) -> Grid:
                          f"{key} a (Z, Y, X, 1) tensor with at least one voxel along each axis")
     data = data[..., 0]
     extremes = _extremes(data)
-    _check_finite(data, extremes)
+    _check_finite(data, extremes, key)
     albedo, albedo_rgb, albedo_grid = _albedo(params, None)
     scale = _scale(params)
     phase_name, phase_g = _phase(med, params)
