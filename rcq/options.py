@@ -344,6 +344,30 @@ def coerce(opt: Option, value):
     return int(x) if opt.type == "integer" else x
 
 
+#: mi.traverse's names of a linear TF's control points, which no XML or set_options takes (review91)
+_TRAVERSED_ONLY = ("tf_points_value", "tf_points_color", "tf_points_alpha")
+
+
+def _unknown_hints(unknown) -> str:
+    """What the unknown option names ``unknown`` may have meant, after the list of known ones (review91: a typo,
+    ``set_options(samples_per_voxle=8)``, or mi.traverse's name of a TF's control points given to set_options,
+    was told only the 36 names): the traversal's keys said as such, a near name suggested ("" for none)."""
+    import difflib
+
+    said = []
+    traversed = [k for k in unknown if k in _TRAVERSED_ONLY]
+    if traversed:
+        said.append(f"{', '.join(map(repr, traversed))}: a key of mi.traverse "
+                    f"(params['<integrator id>.{traversed[0]}'] = ...; params.update()), not an option; "
+                    "as an option the control points are tf_points ('value r g b alpha' rows)")
+    for k in unknown:
+        if k not in _TRAVERSED_ONLY:
+            near = difflib.get_close_matches(k, BY_NAME, n=1, cutoff=0.75)
+            if near:
+                said.append(f"{k!r}: did you mean {near[0]!r}?")
+    return f" ({'; '.join(said)})" if said else ""
+
+
 class RaycastOptions:
     """The validated options of one ray-casting configuration.
 
@@ -366,7 +390,7 @@ class RaycastOptions:
                     "sweep --integrator raycast))"
                     ) if tracer else ""
             raise OptionError(f"raycast: unknown option(s) {', '.join(map(repr, unknown))}{hint}; "
-                              f"known: {', '.join(sorted(BY_NAME))}")
+                              f"known: {', '.join(sorted(BY_NAME))}{_unknown_hints(unknown)}")
         given = {k: coerce(BY_NAME[k], v) for k, v in values.items()}
         full = {o.name: given.get(o.name, o.default) for o in OPTIONS}
         object.__setattr__(self, "_values", full)
@@ -533,12 +557,25 @@ class RaycastOptions:
                     if "tf_points_value" in tf_values and "strictly increasing" in str(e):
                         raise OptionError(f"{e}, assigned through 'integrator.tf_points_value' (float32 values: "
                                           "points closer than float32's step there become equal)") from None
-                    given = [f"'integrator.{k}'" for k in ("tf_points_color", "tf_points_alpha") if k in tf_values]
-                    if not given or "must lie in [0, 1]" not in str(e):
+                    # the key whose entry is refused (review91: "r must lie in [0, 1]" named the colours "or" the
+                    # opacities; a NaN from an optimiser's step named neither)
+                    text = str(e)
+                    which = ("tf_points_alpha" if ": alpha must" in text else
+                             "tf_points_color" if any(f": {c} must" in text for c in "rgb") else
+                             "tf_points_value" if "its value must be finite" in text else None)
+                    if which not in tf_values:
                         raise
-                    raise OptionError(f"{e}, assigned through {' or '.join(given)}: an optimiser's step can leave "
-                                      "[0, 1]; clip after each step, before params.update(opt): "
-                                      "opt[key] = dr.clip(opt[key], 0, 1)") from None
+                    if "must lie in [0, 1]" in text:
+                        raise OptionError(f"{e}, assigned through 'integrator.{which}': an optimiser's step can "
+                                          "leave [0, 1]; clip after each step, before params.update(opt): "
+                                          "opt[key] = dr.clip(opt[key], 0, 1)") from None
+                    if "finite" in text and which == "tf_points_value":  # (not differentiable: no optimiser's)
+                        raise OptionError(f"{e}, assigned through 'integrator.{which}'") from None
+                    if "finite" in text:
+                        raise OptionError(f"{e}, assigned through 'integrator.{which}': a NaN or infinity after an "
+                                          "optimiser's step comes from its gradient (a NaN or infinity in the loss, "
+                                          "or the target image); check dr.grad before opt.step()") from None
+                    raise
             else:
                 fields = {f: getattr(tf, f) for f in set(_TF_FIELD.values()) if hasattr(tf, f)}
                 for name, value in tf_values.items():
