@@ -97,6 +97,93 @@ def expected_null_collisions(scene, grids) -> np.ndarray:
     return total.reshape(H, W)
 
 
+#: the most camera rays :func:`sampled_null_collisions` follows (review94: every pixel's took 13 s of numpy at
+#: 512x512 on absorb.xml's 48^3 grid, 64 times what 4096 take; a 512^3 grid's 1024 steps a ray, some 40 s)
+SAMPLE_RAYS = 4096
+#: ... and the margin it keeps from a threshold before it decides by them: its standard errors (collapsed
+#: strata, an over-estimate) and a share of the threshold (for what no sample saw: a thin bright streak)
+SAMPLE_Z = 4.0
+SAMPLE_MARGIN = 0.1
+
+
+def _one_a_stratum(idx: np.ndarray, n: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` of the pixel indices ``idx`` (row-major): ``idx`` cut into ``n`` runs of consecutive entries (sizes
+    differing by at most one), one picked at random from each; and each run's size (its weight)."""
+    if n <= 0:
+        return idx[:0], idx[:0]
+    cuts = (np.arange(n + 1) * idx.size) // n
+    size = np.diff(cuts)
+    return idx[cuts[:-1] + (rng.random(n) * size).astype(np.int64)], size
+
+
+def _stratified_mean(y: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+    """The weighted mean of one sample a stratum and its standard error by collapsed strata (neighbours
+    paired, each pair's variance estimated from its two values: an over-estimate where the strata's means
+    differ, as neighbouring runs of pixels do little); 0 for one or no sample."""
+    W = float(w.sum())
+    if y.size == 0 or W == 0:
+        return 0.0, 0.0
+    mean = float((w * y).sum() / W)
+    k = y.size // 2 * 2
+    if k < 2:
+        return mean, 0.0
+    a, b, wa, wb = y[0:k:2], y[1:k:2], w[0:k:2], w[1:k:2]
+    # a pair of strata taken as one of two samples: its total's variance (wa + wb)^2 s^2 / 2, s^2 = (a - b)^2 / 2
+    var = float((((wa + wb) ** 2) * (a - b) ** 2 / 4.0).sum())
+    if y.size > k:  # the odd one out: its pair's estimate, of its last neighbour
+        var += float(w[-1] ** 2 * (y[-1] - y[-2]) ** 2 / 2.0)
+    return mean, float(np.sqrt(var)) / W
+
+
+def sampled_null_collisions(scene, grids, mask: np.ndarray, thresholds=(), rays: int = SAMPLE_RAYS,
+                            seed: int = 94) -> dict:
+    """:math:`N_{null}` of the module docstring over the film, from at most ``rays`` pixel-centre camera rays
+    (review94): ``{"mean", "se", "peak", "sum", "followed", "of", "exact"}``: the mean over the pixels of
+    ``mask`` (H, W: the medium's), its standard error, the largest value seen, the sum over the film, the rays
+    followed and the pixels whose rays meet a medium's box or lie in ``mask`` (the others make none).
+
+    The film's pixels are two populations, ``mask``'s and the others whose rays meet a box; each is cut into
+    runs in row order and one pixel of each run followed (stratified: an unbiased mean, the film's smooth
+    counts vary little within a run). Where the mean's interval (:data:`SAMPLE_Z` standard errors and
+    :data:`SAMPLE_MARGIN` of the threshold) holds one of ``thresholds``, or the pixels are no more than ``rays``,
+    every ray is followed (``exact``, :func:`expected_null_collisions` itself): a decision by a threshold is
+    the full estimate's."""
+    o, d, (H, W) = pixel_rays(scene)
+    if mask.shape != (H, W):  # not the film's: the mean over the film, as compare took it before
+        mask = np.ones((H, W), bool)
+    o, d = (np.array(a) for a in np.broadcast_arrays(o, d))
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    box = np.zeros(H * W, bool)
+    for g in grids:
+        if majorant(g) > 0:
+            t0, t1 = box_chords(g, o, d)
+            box |= t1 > t0
+    inside = mask.ravel()
+    pop_a, pop_b = np.flatnonzero(inside), np.flatnonzero(box & ~inside)
+    if pop_a.size + pop_b.size > rays:
+        rng = np.random.default_rng(seed)
+        n_a = min(pop_a.size, max(1 if pop_a.size else 0, round(rays * pop_a.size / (pop_a.size + pop_b.size))))
+        n_b = min(pop_b.size, rays - n_a)
+        pick_a, w_a = _one_a_stratum(pop_a, n_a, rng)
+        pick_b, w_b = _one_a_stratum(pop_b, n_b, rng)
+        pick = np.concatenate([pick_a, pick_b])
+        n = np.zeros(pick.size)
+        for g in grids:
+            n += null_collisions_along(g, o[pick], d[pick])
+        n[_camera_ray_stopped(scene, 0, pick, W, H)] = 0.0
+        mean, se = _stratified_mean(n[:n_a], w_a)
+        mean_b, _ = _stratified_mean(n[n_a:], w_b)
+        clear = all(abs(mean - t) > SAMPLE_Z * se + SAMPLE_MARGIN * t for t in thresholds)
+        if clear:
+            return {"mean": mean, "se": se, "peak": float(n.max(initial=0.0)),
+                    "sum": mean * pop_a.size + mean_b * pop_b.size, "followed": int(pick.size),
+                    "of": int(pop_a.size + pop_b.size), "exact": False}
+    full = expected_null_collisions(scene, grids).ravel()
+    seen = full[inside]
+    return {"mean": float(seen.mean()) if seen.size else 0.0, "se": 0.0, "peak": float(full.max(initial=0.0)),
+            "sum": float(full.sum()), "followed": int(H * W), "of": int(pop_a.size + pop_b.size), "exact": True}
+
+
 #: volpath's null collisions a second on 2 LLVM cores, against this module's expected count, at 100 or more a path
 #: (where a warning or refusal speaks): the fastest and the slowest measured (review81: absorb.xml, volpath
 #: ``max_depth=-1``, warm, 8x8 to 32x32; idle 3.0e6 to 5.8e5 from 265 to 7e3 a path, review73's loaded machine

@@ -1108,30 +1108,32 @@ def dense_medium_check(scene, grids, mask, quick: bool, progress, volpath_spp: i
     --quick, and would take hours at compare's 48x48 (review73). ``allow`` (``--allow-slow-volpath``): said, not
     refused; ``volpath_spp`` (``--volpath-spp``) lowers the paths a pixel (review78: the refusal had no way
     past it, nor a way to make volpath's part cheaper)."""
-    from rcq.analysis.collisions import expected_null_collisions, majorant
+    from rcq.analysis.collisions import majorant, sampled_null_collisions
 
     try:  # an estimate to refuse or warn by: one that fails says nothing (the comparison goes on)
-        n = expected_null_collisions(scene, grids)
+        # at most 4096 rays, all where their mean lies near a threshold (review94: every pixel's, 13 s at 512^2)
+        est = sampled_null_collisions(scene, grids, mask, thresholds=(NULL_COLLISIONS_SLOW, NULL_COLLISIONS_REFUSED))
     except Exception:  # noqa: BLE001
         return {}
-    seen = n[mask] if mask.shape == n.shape else n.ravel()
-    mean = float(seen.mean()) if seen.size else 0.0
-    peak = float(n.max(initial=0.0))
+    mean, peak, n_sum = est["mean"], est["peak"], est["sum"]
     paths = volpath_paths(quick, volpath_spp)
-    total = float(n.sum()) * paths
-    out = {"mean_per_path": mean, "max_per_path": peak, "paths_per_pixel": paths, "total": total}
+    total = n_sum * paths
+    out = {"mean_per_path": mean, "max_per_path": peak, "paths_per_pixel": paths, "total": total,
+           "rays_followed": est["followed"], "mean_standard_error": est["se"]}
     if mean <= NULL_COLLISIONS_SLOW:
         return out
     dense = max(grids, key=majorant)
     mu = majorant(dense)
     corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ dense.to_world.T
     diagonal = float(np.linalg.norm(corners[:, :3].max(axis=0) - corners[:, :3].min(axis=0)))
+    seen = ("" if est["exact"] else
+            f" of the {est['followed']} pixels' rays followed, a stratified sample of {est['of']}")
     what = (f"volpath is expected to make {mean:.3g} null collisions a path (mean over the medium's pixels; up to "
-            f"{peak:.3g}), {total:.3g} in compare's {paths} paths a pixel: the medium "
+            f"{peak:.3g}{seen}), {total:.3g} in compare's {paths} paths a pixel: the medium "
             f"{dense.shape_id or '(no id)'!r} has majorant {mu:.3g} (scale {dense.scale:g} x largest sigma_t "
             f"{float(np.max(dense.data, initial=0.0)):g}) over a box {diagonal:.3g} across, and a path makes a "
             "tentative collision every 1/majorant where the medium is thinner than that")
-    one = float(n.sum()) * volpath_paths(quick, 1)
+    one = n_sum * volpath_paths(quick, 1)
     if mean > NULL_COLLISIONS_REFUSED and not allow:
         raise OptionError(
             f"compare: {what}; {_RATES_SAID}, that is {_time_range(total)} of "
