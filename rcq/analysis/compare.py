@@ -1127,7 +1127,8 @@ def dense_medium_check(scene, grids, mask, quick: bool, progress, volpath_spp: i
     corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ dense.to_world.T
     diagonal = float(np.linalg.norm(corners[:, :3].max(axis=0) - corners[:, :3].min(axis=0)))
     seen = ("" if est["exact"] else
-            f" of the {est['followed']} pixels' rays followed, a stratified sample of {est['of']}")
+            f" among the {est['followed']} camera rays followed, a stratified sample of the {est['of']} that meet "
+            "a medium's box")
     what = (f"volpath is expected to make {mean:.3g} null collisions a path (mean over the medium's pixels; up to "
             f"{peak:.3g}{seen}), {total:.3g} in compare's {paths} paths a pixel: the medium "
             f"{dense.shape_id or '(no id)'!r} has majorant {mu:.3g} (scale {dense.scale:g} x largest sigma_t "
