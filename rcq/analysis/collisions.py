@@ -97,8 +97,8 @@ def expected_null_collisions(scene, grids) -> np.ndarray:
     return total.reshape(H, W)
 
 
-#: the most camera rays :func:`sampled_null_collisions` follows (review94: every pixel's took 13 s of numpy at
-#: 512x512 on absorb.xml's 48^3 grid, 64 times what 4096 take; a 512^3 grid's 1024 steps a ray, some 40 s)
+#: the most camera rays :func:`sampled_null_collisions` follows (review94: every pixel's took 27 to 72 s of numpy
+#: at 512x512 on absorb.xml's 48^3 grid, 167 steps a ray, on the loaded 2-core machine; 4096 took 0.4 to 0.9 s)
 SAMPLE_RAYS = 4096
 #: ... and the margin it keeps from a threshold before it decides by them: its standard errors (collapsed
 #: strata, an over-estimate) and a share of the threshold (for what no sample saw: a thin bright streak)

@@ -1111,7 +1111,7 @@ def dense_medium_check(scene, grids, mask, quick: bool, progress, volpath_spp: i
     from rcq.analysis.collisions import majorant, sampled_null_collisions
 
     try:  # an estimate to refuse or warn by: one that fails says nothing (the comparison goes on)
-        # at most 4096 rays, all where their mean lies near a threshold (review94: every pixel's, 13 s at 512^2)
+        # at most 4096 rays, all where their mean lies near a threshold (review94: every pixel's, 27 s at 512^2)
         est = sampled_null_collisions(scene, grids, mask, thresholds=(NULL_COLLISIONS_SLOW, NULL_COLLISIONS_REFUSED))
     except Exception:  # noqa: BLE001
         return {}
