@@ -14,6 +14,7 @@ import dataclasses
 import functools
 import sys
 import threading
+import warnings
 import weakref
 
 import drjit as dr
@@ -233,6 +234,52 @@ def _held_values(params) -> tuple:
         out.append((key, _Held(value)))
     return tuple(out)
 
+def _sensor_changes(op) -> list:
+    """The keys of ``mi.traverse(op.sensor)`` (``to_world``, ``x_fov``, ``film.crop_offset``...) whose values differ
+    from those render op ``op``'s render noted (``_rcq_view``): the image's sensor moved or its film changed since
+    it rendered. A value set again to the same numbers (a new JIT variable) is not a change. [] where nothing
+    was noted (another Mitsuba's op, a derivative not called by a render op)."""
+    seen = getattr(op, "_rcq_view", None)
+    if seen is None or not isinstance(getattr(op, "sensor", None), mi.Sensor):
+        return []
+    now = dict(_held_values(mi.traverse(op.sensor)))
+
+    def numbers(held):
+        return np.asarray(getattr(held.held, "matrix", held.held), dtype=np.float64)
+
+    changed = []
+    for key, then in seen:
+        cur = now.get(key)
+        if cur == then:
+            continue
+        if (cur is not None and cur.held is not None and then.held is not None
+                and np.array_equal(numbers(cur), numbers(then))):
+            continue
+        changed.append(key)
+    return changed
+
+
+def _warn_sensor_changed(integrator, op, changed: list, what: str) -> None:
+    """A UserWarning (review95) that the derivative ``what`` of ``op``'s image is taken at its sensor's current
+    state, the sensor's ``changed`` keys named; once a message between two renders of ``integrator`` (one
+    ``dr.backward`` of a loss of several images of one moved sensor warns once). Pointed at the caller of
+    ``dr.backward`` / ``dr.forward`` (the frame above the render op's method)."""
+    name = op.sensor.id() or "the sensor"
+    keys = ", ".join(changed)
+    message = (f"raycast: {name!r} changed ({keys}) between mi.render and the {what} of the image it rendered: "
+               "the gradient is taken at the sensor's current state, not of the image rendered (the first "
+               "image of a camera moved between two renders gets the second pose's gradient); render each view "
+               "with its own sensor object, or call dr.backward on each image before moving its sensor")
+    warned = integrator._stale_warned
+    if message in warned:
+        return
+    warned.add(message)
+    frame, level = sys._getframe(1), 2
+    while frame is not None and frame.f_locals.get("self") is not op:
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, UserWarning, stacklevel=level + 1 if frame is not None else 2)
+
+
 class RaycastIntegrator(mi.SamplingIntegrator):
     def __init__(self, props: mi.Properties):
         super().__init__(props)
@@ -244,6 +291,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # take turns while they trace. The kernels are recorded then, and run outside the lock.
         self._lock = threading.RLock()
         self._rendering = threading.local()  # render()'s depth in this thread (see render)
+        self._stale_warned = set()  # the sensor-changed warnings given since the last render (review95)
         self._finals = None  # during a render a derivative of its rays may follow: sample()'s states (render)
         self._keeping = False  # ... and they are kept (VolumeRenderer.keeps_final)
         self._pieces = False  # ... or the rays' pieces inside the medium's shape alone (VolumeRenderer.keeps_pieces)
@@ -366,6 +414,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         _refuse_other_variant(self)
         _refuse_frozen("a forward-mode derivative (render_forward)")
         self._refuse_underived(scene, params)
+        calling = _render_op_calling(sys._getframe(1), "forward")
+        changed = _sensor_changes(calling)
+        if changed:
+            _warn_sensor_changed(self, calling, changed, "forward-mode derivative (dr.forward)")
         op, _ = self._calling_render_op(scene, sys._getframe(1), "forward", sensor, params)
         if op is not None:  # mi.render's op: the derivative of the image it rendered, its rays
             seed, spp = op.seed[0], _rays_spp(op)
@@ -391,6 +443,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         _refuse_other_variant(self)
         _refuse_frozen("a reverse-mode derivative (render_backward)")
         self._refuse_underived(scene, params)
+        calling = _render_op_calling(sys._getframe(1), "backward")
+        changed = _sensor_changes(calling)
         # mi.render's op: its own rays (the primal's seed and spp) and the final state its render kept of them
         op, kept = self._calling_render_op(scene, sys._getframe(1), "backward", sensor, params)
         final = None
@@ -415,6 +469,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                     dr.enable_grad(a)
                 image = self._splat(film, spp, pos, ray, L, weight, aovs)
                 _refuse_other_shape(image, grad_in, op is not None)
+                if changed:  # (after the refusal of another film size, which names the change itself)
+                    _warn_sensor_changed(self, calling, changed, "backward pass (dr.backward)")
                 dr.set_grad(image, grad_in)
                 dr.enqueue(dr.ADMode.Backward, image)
                 dr.traverse(dr.ADMode.Backward)
@@ -502,6 +558,11 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # refused now, as render_forward / render_backward refuse them, not after the forward render
         op = _render_op(sys._getframe(1))
         self._refuse_underived(scene, getattr(op, "params", None))
+        self._stale_warned = set()
+        if op is not None and isinstance(getattr(op, "sensor", None), mi.Sensor):
+            # the sensor's values (pose, film, field of view) this image is rendered with: its derivative warns
+            # where they changed before it (review95: _sensor_changes)
+            op._rcq_view = _held_values(mi.traverse(op.sensor))
         with self._lock:
             sensors = scene.sensors()
             if isinstance(sensor, int):  # an index out of range: Mitsuba's own error (super().render)
