@@ -411,7 +411,7 @@ def constant_values(params, name: str) -> np.ndarray | None:
     texture = params.properties[key][2]
     n = _WAVELENGTHS.size // 4  # mi.Spectrum holds 4 wavelengths per lane
     si = dr.zeros(mi.SurfaceInteraction3f, n)
-    si.wavelengths = mi.Spectrum(*(mi.Float(_WAVELENGTHS[i::4].astype(np.float32)) for i in range(4)))
+    si.wavelengths = mi.UnpolarizedSpectrum(*(mi.Float(_WAVELENGTHS[i::4].astype(np.float32)) for i in range(4)))
     return np.array(texture.eval(si), dtype=np.float64).ravel()
 
 
