@@ -44,3 +44,64 @@ def test_spectral_polarized_variant_renders_a_homogeneous_medium():
     thin = np.array(mi.render(mi.load_dict(_cube_scene(0.25))), np.float64)
     assert np.all(thin > 0.1)
     np.testing.assert_allclose(dense / thin, math.exp(-1.0), rtol=1e-5)
+
+
+def _sun_grid_scene(g, travel):
+    """A 4^3 grid of ones in [-1, 1]^3 (albedo 0.8, hg ``g``) under a sun of irradiance (3, 2, 1) travelling along
+    ``travel``, seen by an orthographic camera looking down -z (every camera ray's direction (0, 0, -1))."""
+    from tests.conftest import grid_scene
+
+    d = grid_scene(np.ones((4, 4, 4)), albedo=0.8, res=(4, 4))
+    d["cube"]["interior"]["phase"] = {"type": "hg", "g": g}
+    d["sun"] = {"type": "directional", "direction": travel, "irradiance": {"type": "rgb", "value": [3, 2, 1]}}
+    return mi.load_dict(d)
+
+
+@pytest.mark.parametrize("g", [0.9, -0.9, 0.3])
+def test_agreement_floor_takes_a_suns_phase_at_its_angle(g):
+    """The agreement test's per-pixel floor (sample_bound_image) under a directional light. At max_depth 2
+    volpath's one scattering vertex lies on the pixel's camera ray, and a directional light's next-event
+    weight there is at most albedo * E * p(wi . wo), wi = -d back along the ray, wo = -travel towards the
+    light: cos = d . travel, one value along the ray. Here d = (0, 0, -1) and the sun travels along +x, so
+    cos = 0 exactly and p = (1 - g^2) / (4 pi (1 + g^2)^1.5): for g = +-0.9, 0.19 / (4 pi 2.4351) = 0.006209,
+    and the bound 0.8 * 3 * 0.006209 = 0.014902. Before, the floor took the phase function's largest value
+    over every angle, (1 + |g|) / (4 pi (1 - |g|)^2) = 15.12 at |g| = 0.9: 36.29, 2435 times the bound."""
+    from rcq.analysis.compare import sample_bound_image
+
+    scene = _sun_grid_scene(g, [1, 0, 0])
+    grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+    bound = sample_bound_image(scene, grids)
+    expected = 0.8 * 3.0 * (1 - g * g) / (4 * math.pi * (1 + g * g) ** 1.5)
+    assert bound.shape == (4, 4)
+    np.testing.assert_allclose(bound, expected, rtol=1e-6)
+
+
+def test_agreement_floor_of_a_sun_towards_the_camera_is_the_forward_peak():
+    """The same floor with the sun travelling straight at the camera (+z, against d = (0, 0, -1)): Mitsuba's
+    cos = d . travel = -1, the forward peak for g = 0.9, p = (1 - g^2) / (4 pi (1 - g)^3) = 0.19 / (4 pi 0.001)
+    = 15.12, so the floor stays the largest value there (0.8 * 3 * 15.12 = 36.29), as before; for g = -0.9
+    the same angle is its trough, (1 - g^2) / (4 pi (1 + |g|)^3) = 0.002204 (bound 0.005290)."""
+    from rcq.analysis.compare import sample_bound_image
+
+    for g, p in ((0.9, 0.19 / (4 * math.pi * 0.1**3)), (-0.9, 0.19 / (4 * math.pi * 1.9**3))):
+        scene = _sun_grid_scene(g, [0, 0, 1])
+        grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+        np.testing.assert_allclose(sample_bound_image(scene, grids), 0.8 * 3.0 * p, rtol=1e-6)
+
+
+def test_compare_sees_a_wrong_raycast_pixel_by_pixel_at_g_09(tmp_path):
+    """A user compares scatter.xml with g = 0.9 (-D g=0.9; the camera sees the sun's light at 127 degrees)
+    against volpath, with a raycast known to be wrong (opacity_correction=false, samples_per_voxel=4).
+    Before: the per-pixel floor held the phase function's peak (15.1), 5000 times its value at that angle
+    (0.0031): max|t| 0.04 over 850 pixels, p(pixel) = p(sum t^2) = p(regions) = 1 (res 32; only the image
+    mean failed, 1.5e-5), where at g = 0 the same wrong raycast gives max|t| 53. Now max|t| 52 and every
+    test fails (p(pixel) 2.5e-7, the others 0); the right raycast still agrees (max|t| 6.0, p(pixel) 0.59)."""
+    from rcq.analysis.compare import run_compare
+    from tests.conftest import scene_path
+
+    result = run_compare(scene_path("scatter.xml"), str(tmp_path / "wrong"), res=16, quick=True,
+                         defines={"g": "0.9"}, progress=lambda *a, **k: None,
+                         raycast_options={"opacity_correction": False, "samples_per_voxel": 4.0})
+    agree = result["agreement"]
+    assert not agree["passed"]
+    assert agree["max_abs_t"] > 10 and agree["p_pixel"] < 1e-3 and agree["p_region"] < 1e-3, agree

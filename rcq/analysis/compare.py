@@ -125,8 +125,9 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
     spacing at that depth) or to the volume's box, whichever is farther. To the box alone (:func:`sample_bound`),
     a light inside the box gave distance 0 (capped at 0.01) and every pixel a floor of 1e4 x the light's
     intensity: a point light of intensity 1 inside a fog cube (16x16, --quick) had a floor of 1.66 on pixels of
-    0.012, 140 times their noise, max|t| 0.16, and only the image mean could fail. Directional lights and the
-    environment as :func:`sample_bound`."""
+    0.012, 140 times their noise, max|t| 0.16, and only the image mean could fail. A directional light's phase
+    function is taken at its one angle to the pixel's rays (:func:`directional_phase_bound`), the environment
+    as :func:`sample_bound`."""
     from rcq.march.lights import scene_lights
     from rcq.renderer import environment_bound
 
@@ -163,10 +164,10 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
         p_max = (1 + gg) / (4 * math.pi * (1 - gg) ** 2)
         corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ g.to_world.T
         lo, hi = corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
-        E = np.zeros((H * sub, W * sub))
+        E = np.zeros((H * sub, W * sub))  # the lights' irradiance times the phase function's bound
         for light in lights:
-            if light.kind == "directional":
-                E += max(light.color)
+            if light.kind == "directional":  # one angle along the ray: the phase function there
+                E += max(light.color) * directional_phase_bound(d, dd, light.vector, g.phase_g or 0.0)
                 continue
             pos = np.array(light.vector, np.float64)
             q = pos - o
@@ -174,10 +175,29 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
             r = np.linalg.norm(q - t[..., None] * d, axis=-1) - (do + t * dd)
             # the vertex is on the ray and in the volume's box: the farther of the two distances bounds it
             r = np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi)))
-            E += max(light.color) / np.maximum(r, 1e-2) ** 2
+            E += p_max * max(light.color) / np.maximum(r, 1e-2) ** 2
         E = E.reshape(H, sub, W, sub).max(axis=(1, 3))
-        bound = np.maximum(bound, environment_bound(scene) + g.albedo_max * p_max * E)
+        bound = np.maximum(bound, environment_bound(scene) + g.albedo_max * E)
     return np.maximum(bound, 1e-6)
+
+
+def directional_phase_bound(d, dd, travel, g: float) -> np.ndarray:
+    """The largest Henyey-Greenstein value (Mitsuba's convention, :mod:`rcq.optics.phase`) with which a vertex on a
+    camera ray within ``dd`` (a chord) of the unit directions ``d`` (..., 3) scatters a directional light that
+    travels along ``travel`` towards the camera. There wi = -d points back along the camera ray and wo = -travel
+    towards the light, so cos = wi . wo = d . travel, the same at every vertex of the ray; the rays' own spread
+    turns it by at most 2 asin(dd / 2), taken towards the peak (cos = -1 for g > 0, +1 for g < 0).
+
+    With the largest value over every angle instead, (1 + |g|) / (4 pi (1 - |g|)^2), the agreement test's floor
+    of a g = 0.9 medium seen at 127 degrees from its sun (Mitsuba's cos 0.61) was 5000 times its phase value
+    there: every pixel's max|t| was 0.04 where a wrong raycast (opacity_correction=false) gave 53 at g = 0."""
+    c = np.clip(np.einsum("...k,k->...", d, np.asarray(travel, np.float64)), -1.0, 1.0)
+    if g == 0.0:
+        return np.full(c.shape, 1.0 / (4 * math.pi))
+    turn = 2.0 * np.arcsin(np.clip(np.asarray(dd, np.float64) / 2.0, 0.0, 1.0))
+    a = np.arccos(c)
+    a = np.minimum(a + turn, math.pi) if g > 0 else np.maximum(a - turn, 0.0)
+    return (1.0 - g * g) / (4 * math.pi * (1.0 + g * g + 2.0 * g * np.cos(a)) ** 1.5)
 
 
 def film_srgb(scene):
