@@ -105,3 +105,84 @@ def test_compare_sees_a_wrong_raycast_pixel_by_pixel_at_g_09(tmp_path):
     agree = result["agreement"]
     assert not agree["passed"]
     assert agree["max_abs_t"] > 10 and agree["p_pixel"] < 1e-3 and agree["p_region"] < 1e-3, agree
+
+
+def _point_light_scene(tmp_path, g):
+    """scatter.xml as a user edits it: its sun replaced by a point light of intensity (8, 7, 6) at (1.5, 2, 1.5),
+    outside the medium's box [-1, 1]^3, and hg g = ``g``."""
+    import re
+    import shutil
+
+    from tests.conftest import scene_path
+
+    text = open(scene_path("scatter.xml"), encoding="utf-8").read()
+    text = re.sub(r'<emitter type="directional">.*?</emitter>',
+                  '<emitter type="point"><point name="position" x="1.5" y="2" z="1.5"/>'
+                  '<rgb name="intensity" value="8, 7, 6"/></emitter>', text, flags=re.S)
+    (tmp_path / "data").mkdir(exist_ok=True)
+    shutil.copy(scene_path("data/absorb.vol"), tmp_path / "data" / "absorb.vol")
+    path = tmp_path / "point.xml"
+    path.write_text(text.replace('value="$g"', f'value="{g}"'), encoding="utf-8")
+    return str(path)
+
+
+@pytest.mark.parametrize("g", [0.9, -0.9])
+def test_agreement_floor_bounds_a_point_lights_samples(tmp_path, g):
+    """The per-pixel floor under a point light outside the medium (sample_bound_image) must still bound what one
+    volpath sample at max_depth 2 carries: albedo * p(wi . wo) * I / r^2 at a vertex x in the medium's box on
+    one of the pixel's camera rays (wi = -d, wo = (light - x) / r). The twin draws 64 rays per pixel through
+    Mitsuba's sensor (sample_ray at random film positions inside the pixel) and 200 depths on each between
+    the ray's entry and exit of the box, and evaluates that weight in float64: the floor is at least its
+    largest in every pixel (measured: 1.25 to 1.9 times it at g = 0.9, 5.6 to 11 at g = -0.9). And it is no
+    longer the phase function's peak (15.1 at |g| = 0.9) times the light, as before in every pixel: in most
+    pixels it is below a fifth of that now."""
+    from rcq.analysis.compare import sample_bound_image
+
+    scene = mi.load_file(_point_light_scene(tmp_path, g), res=8)
+    grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+    bound = sample_bound_image(scene, grids)
+    sensor = scene.sensors()[0]
+    rng = np.random.default_rng(5)
+    H = W = 8
+    pos = np.array([1.5, 2.0, 1.5])
+    albedo, inten = 0.8, 8.0
+    worst = np.zeros((H, W))
+    for i in range(H):
+        for j in range(W):
+            u = rng.uniform(size=(64, 2))
+            px = mi.Point2f(mi.Float(((j + u[:, 0]) / W).astype(np.float32)),
+                            mi.Float(((i + u[:, 1]) / H).astype(np.float32)))
+            ray, _ = sensor.sample_ray(0.0, 0.5, px, mi.Point2f(0.5, 0.5))
+            o = np.stack([np.array(c, np.float64) for c in (ray.o.x, ray.o.y, ray.o.z)], -1)
+            d = np.stack([np.array(c, np.float64) for c in (ray.d.x, ray.d.y, ray.d.z)], -1)
+            d = np.broadcast_to(d, o.shape) if d.shape != o.shape else d
+            with np.errstate(divide="ignore"):
+                ta, tb = (-1 - o) / d, (1 - o) / d
+            t0, t1 = np.maximum(np.minimum(ta, tb).max(-1), 0), np.maximum(ta, tb).min(-1)
+            for k in np.nonzero(t1 > t0)[0]:
+                x = o[k] + np.linspace(t0[k], t1[k], 200)[:, None] * d[k]
+                wo = pos - x
+                rr = np.linalg.norm(wo, axis=1)
+                c = (-d[k] @ wo.T) / rr
+                p = (1 - g * g) / (4 * math.pi * (1 + g * g + 2 * g * c) ** 1.5)
+                worst[i, j] = max(worst[i, j], float((albedo * p * inten / rr**2).max()))
+    assert np.count_nonzero(worst) > 30
+    assert np.all(bound >= worst), (bound / np.maximum(worst, 1e-30)).min()
+    peak = albedo * 0.19 / (4 * math.pi * 0.01) * inten / np.linalg.norm(pos - 1) ** 2  # at the box's corner
+    assert np.mean(bound < peak / 5) > 0.5, bound / peak
+
+
+def test_compare_sees_a_wrong_raycast_pixel_by_pixel_under_a_point_light(tmp_path):
+    """A user compares scatter.xml with its sun replaced by a point light and g = 0.9 against volpath, with a
+    raycast known to be wrong (opacity_correction=false, samples_per_voxel=4). Before: the floor held the
+    phase function's peak: max|t| 0.01 over 850 pixels, p(pixel) = p(sum t^2) = p(regions) = 1 (res 32; only
+    the image mean failed, 2.1e-3); the right raycast had max|t| 0.00. Now max|t| 38.5 and every test fails
+    (p(pixel) 1.4e-6, the others 0); the right raycast agrees (max|t| 4.9, p(pixel) 0.85)."""
+    from rcq.analysis.compare import run_compare
+
+    result = run_compare(_point_light_scene(tmp_path, 0.9), str(tmp_path / "wrong"), res=16, quick=True,
+                         progress=lambda *a, **k: None,
+                         raycast_options={"opacity_correction": False, "samples_per_voxel": 4.0})
+    agree = result["agreement"]
+    assert not agree["passed"]
+    assert agree["max_abs_t"] > 10 and agree["p_pixel"] < 1e-3 and agree["p_region"] < 1e-3, agree

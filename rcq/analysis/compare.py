@@ -174,8 +174,9 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
             t = np.maximum(np.einsum("ijk,ijk->ij", q, d), 0.0)
             r = np.linalg.norm(q - t[..., None] * d, axis=-1) - (do + t * dd)
             # the vertex is on the ray and in the volume's box: the farther of the two distances bounds it
-            r = np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi)))
-            E += p_max * max(light.color) / np.maximum(r, 1e-2) ** 2
+            r = np.maximum(np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi))), 1e-2)
+            p = p_max if not g.phase_g else point_phase_bound(o, d, do, dd, pos, lo, hi, g.phase_g, r)
+            E += p * max(light.color) / r**2
         E = E.reshape(H, sub, W, sub).max(axis=(1, 3))
         bound = np.maximum(bound, environment_bound(scene) + g.albedo_max * E)
     return np.maximum(bound, 1e-6)
@@ -198,6 +199,44 @@ def directional_phase_bound(d, dd, travel, g: float) -> np.ndarray:
     a = np.arccos(c)
     a = np.minimum(a + turn, math.pi) if g > 0 else np.maximum(a - turn, 0.0)
     return (1.0 - g * g) / (4 * math.pi * (1.0 + g * g + 2.0 * g * np.cos(a)) ** 1.5)
+
+
+def point_phase_bound(o, d, do, dd, pos, lo, hi, g: float, r) -> np.ndarray:
+    """The largest Henyey-Greenstein value (Mitsuba's convention) with which a vertex inside the box [lo, hi], on
+    a camera ray within ``do + t dd`` at depth t of the probe rays ``o + t d`` (..., 3), scatters the light of a
+    point (or spot) light at ``pos`` towards the camera; ``r`` (...): a lower bound on the vertex's distance to
+    the light (:func:`sample_bound_image`'s). Mitsuba's cos = wi . wo = d . (x - pos) / |x - pos|, the cosine of
+    the angle theta between d and x - pos, which falls from pi to 0 as t grows along a ray: the peak (theta = pi
+    for g > 0, 0 for g < 0) is nearest at the ray's first vertex in the box (g > 0) or its last (g < 0). The box
+    is widened by the rays' spread (a vertex of a neighbouring ray lies within it of the probe ray at the same t)
+    and theta moved towards the peak by the angle the spread can turn d (2 asin(dd / 2)) and x - pos
+    (asin(spread / r)). 0 where no ray of the pixel meets the box.
+
+    With the largest value over every angle instead, a g = 0.9 medium under a point light outside it had a
+    floor thousands of times its light (max|t| 0.01 for a wrong raycast that gave 52 under a sun at g = 0)."""
+    lo, hi, pos = (np.asarray(v, np.float64) for v in (lo, hi, pos))
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    t_far = np.linalg.norm(o[..., None, :] - corners, axis=-1).max(axis=-1)  # |d| = 1: no vertex beyond it
+    spread = do + t_far * dd
+    lo2, hi2 = lo - spread[..., None], hi + spread[..., None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ta, tb = (lo2 - o) / d, (hi2 - o) / d
+    parallel = d == 0.0  # inside the slab: any t; outside: none
+    inside = (o >= lo2) & (o <= hi2)
+    t_lo = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb))
+    t_hi = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb))
+    t0, t1 = np.maximum(t_lo.max(axis=-1), 0.0), t_hi.min(axis=-1)
+    hit = t1 >= t0
+    t = np.where(hit, t0 if g > 0 else t1, 0.0)
+    v = o + t[..., None] * d - pos
+    n = np.linalg.norm(v, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.where(n > 0, np.einsum("...k,...k->...", d, v) / n, -1.0 if g > 0 else 1.0)
+    turn = 2.0 * np.arcsin(np.clip(dd / 2.0, 0.0, 1.0)) + np.arcsin(np.clip(spread / r, 0.0, 1.0))
+    theta = np.arccos(np.clip(c, -1.0, 1.0))
+    theta = np.minimum(theta + turn, math.pi) if g > 0 else np.maximum(theta - turn, 0.0)
+    p = (1.0 - g * g) / (4 * math.pi * (1.0 + g * g + 2.0 * g * np.cos(theta)) ** 1.5)
+    return np.where(hit, p, 0.0)
 
 
 def film_srgb(scene):
