@@ -27,10 +27,12 @@ def _refuse(name: str):
     """A factory for a variant rcq cannot run in (``scalar_*``): the scene's load fails naming the variant,
     not with Mitsuba's "Plugin ... not found"."""
     def factory(props):
+        from rcq.backend import jit_twin, jit_variants_line
         from rcq.errors import BackendError
 
         raise BackendError(f"{name}: variant {mi.variant()!r} is not a JIT variant; rcq's ray caster is a Dr.Jit "
-                           "kernel and needs llvm_* or cuda_* (e.g. mi.set_variant('llvm_ad_rgb'))")
+                           f"kernel and needs llvm_* or cuda_* (e.g. mi.set_variant({jit_twin(mi.variant())!r}); "
+                           f"{jit_variants_line()})")
     return factory
 
 

@@ -266,7 +266,7 @@ def set_variant(variant: str | None = None) -> str:
     if not variant.startswith(SUPPORTED_PREFIXES):
         raise BackendError(
             f"variant {variant!r}{origin} is not a JIT variant; raycast needs llvm_* or cuda_* "
-            f"(e.g. {DEFAULT_VARIANT})"
+            f"(e.g. {jit_twin(variant)}; {jit_variants_line()})"
         )
     if variant.startswith("llvm_"):
         check_llvm()
@@ -285,6 +285,22 @@ def set_variant(variant: str | None = None) -> str:
         raise BackendError(f"could not start variant {variant!r}{origin}: {str(exc).rstrip('. ')}. "
                            f"{FIX_HINT}") from exc
     return variant
+
+
+def jit_twin(variant: str) -> str:
+    """The CPU JIT variant of a scalar one where this Mitsuba has it (``scalar_spectral`` -> ``llvm_ad_spectral``),
+    else the default."""
+    import mitsuba as mi
+
+    twin = "llvm_ad_" + variant.split("_", 1)[1] if variant.startswith("scalar_") else variant
+    return twin if twin in mi.variants() and twin.startswith(SUPPORTED_PREFIXES) else DEFAULT_VARIANT
+
+
+def jit_variants_line() -> str:
+    """'built here: ...', the JIT variants of this Mitsuba build (those raycast can run in)."""
+    import mitsuba as mi
+
+    return "built here: " + ", ".join(v for v in mi.variants() if v.startswith(SUPPORTED_PREFIXES))
 
 
 def cpu_twin(variant: str) -> str:

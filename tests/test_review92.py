@@ -186,3 +186,30 @@ def test_compare_sees_a_wrong_raycast_pixel_by_pixel_under_a_point_light(tmp_pat
     agree = result["agreement"]
     assert not agree["passed"]
     assert agree["max_abs_t"] > 10 and agree["p_pixel"] < 1e-3 and agree["p_region"] < 1e-3, agree
+
+
+@pytest.mark.skipif("scalar_spectral" not in mi.variants(), reason="variant not built")
+def test_a_scalar_variants_refusal_names_its_jit_twin_and_the_variants_built():
+    """A user of scalar_spectral (mi.set_variant('scalar_spectral'), then a scene with raycast) and of
+    `rcq render --variant scalar_spectral`. Before: both refusals named llvm_ad_rgb alone ("e.g.
+    mi.set_variant('llvm_ad_rgb')"), whatever the scalar variant. Now each names the variant's JIT twin
+    (llvm_ad_spectral for scalar_spectral, llvm_ad_rgb for scalar_rgb) and lists the JIT variants this Mitsuba
+    has, the ones raycast can run in."""
+    from rcq import backend
+    from rcq.errors import BackendError
+
+    built = [v for v in mi.variants() if v.startswith(("llvm_", "cuda_"))]
+    try:
+        mi.set_variant("scalar_spectral")
+        with pytest.raises(Exception) as info:
+            mi.load_dict({"type": "raycast"})
+    finally:
+        rcq.set_variant("llvm_ad_rgb")
+    msg = str(info.value)
+    assert "variant 'scalar_spectral' is not a JIT variant" in msg, msg
+    assert "mi.set_variant('llvm_ad_spectral')" in msg and "built here: " + ", ".join(built) in msg, msg
+    for variant, twin in (("scalar_spectral", "llvm_ad_spectral"), ("scalar_rgb", "llvm_ad_rgb")):
+        with pytest.raises(BackendError) as info:
+            backend.set_variant(variant)
+        assert f"(e.g. {twin}; built here: " in str(info.value), str(info.value)
+    assert mi.variant() == "llvm_ad_rgb"
