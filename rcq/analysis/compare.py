@@ -126,8 +126,9 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
     spacing at that depth) or to the volume's box, whichever is farther. To the box alone (:func:`sample_bound`),
     a light inside the box gave distance 0 (capped at 0.01) and every pixel a floor of 1e4 x the light's
     intensity: a point light of intensity 1 inside a fog cube (16x16, --quick) had a floor of 1.66 on pixels of
-    0.012, 140 times their noise, max|t| 0.16, and only the image mean could fail. Directional lights and the
-    environment as :func:`sample_bound`."""
+    0.012, 140 times their noise, max|t| 0.16, and only the image mean could fail. A directional light's phase
+    function is taken at its one angle to the pixel's rays (:func:`directional_phase_bound`), the environment
+    as :func:`sample_bound`."""
     from rcq.march.lights import scene_lights
     from rcq.renderer import environment_bound
 
@@ -164,21 +165,79 @@ def sample_bound_image(scene, grids, sub: int | None = None) -> np.ndarray:
         p_max = (1 + gg) / (4 * math.pi * (1 - gg) ** 2)
         corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ g.to_world.T
         lo, hi = corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
-        E = np.zeros((H * sub, W * sub))
+        E = np.zeros((H * sub, W * sub))  # the lights' irradiance times the phase function's bound
         for light in lights:
-            if light.kind == "directional":
-                E += max(light.color)
+            if light.kind == "directional":  # one angle along the ray: the phase function there
+                E += max(light.color) * directional_phase_bound(d, dd, light.vector, g.phase_g or 0.0)
                 continue
             pos = np.array(light.vector, np.float64)
             q = pos - o
             t = np.maximum(np.einsum("ijk,ijk->ij", q, d), 0.0)
             r = np.linalg.norm(q - t[..., None] * d, axis=-1) - (do + t * dd)
             # the vertex is on the ray and in the volume's box: the farther of the two distances bounds it
-            r = np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi)))
-            E += max(light.color) / np.maximum(r, 1e-2) ** 2
+            r = np.maximum(np.maximum(r, np.linalg.norm(pos - np.clip(pos, lo, hi))), 1e-2)
+            p = p_max if not g.phase_g else point_phase_bound(o, d, do, dd, pos, lo, hi, g.phase_g, r)
+            E += p * max(light.color) / r**2
         E = E.reshape(H, sub, W, sub).max(axis=(1, 3))
-        bound = np.maximum(bound, environment_bound(scene) + g.albedo_max * p_max * E)
+        bound = np.maximum(bound, environment_bound(scene) + g.albedo_max * E)
     return np.maximum(bound, 1e-6)
+
+
+def directional_phase_bound(d, dd, travel, g: float) -> np.ndarray:
+    """The largest Henyey-Greenstein value (Mitsuba's convention, :mod:`rcq.optics.phase`) with which a vertex on a
+    camera ray within ``dd`` (a chord) of the unit directions ``d`` (..., 3) scatters a directional light that
+    travels along ``travel`` towards the camera. There wi = -d points back along the camera ray and wo = -travel
+    towards the light, so cos = wi . wo = d . travel, the same at every vertex of the ray; the rays' own spread
+    turns it by at most 2 asin(dd / 2), taken towards the peak (cos = -1 for g > 0, +1 for g < 0).
+
+    With the largest value over every angle instead, (1 + |g|) / (4 pi (1 - |g|)^2), the agreement test's floor
+    of a g = 0.9 medium seen at 127 degrees from its sun (Mitsuba's cos 0.61) was 5000 times its phase value
+    there: every pixel's max|t| was 0.04 where a wrong raycast (opacity_correction=false) gave 53 at g = 0."""
+    c = np.clip(np.einsum("...k,k->...", d, np.asarray(travel, np.float64)), -1.0, 1.0)
+    if g == 0.0:
+        return np.full(c.shape, 1.0 / (4 * math.pi))
+    turn = 2.0 * np.arcsin(np.clip(np.asarray(dd, np.float64) / 2.0, 0.0, 1.0))
+    a = np.arccos(c)
+    a = np.minimum(a + turn, math.pi) if g > 0 else np.maximum(a - turn, 0.0)
+    return (1.0 - g * g) / (4 * math.pi * (1.0 + g * g + 2.0 * g * np.cos(a)) ** 1.5)
+
+
+def point_phase_bound(o, d, do, dd, pos, lo, hi, g: float, r) -> np.ndarray:
+    """The largest Henyey-Greenstein value (Mitsuba's convention) with which a vertex inside the box [lo, hi], on
+    a camera ray within ``do + t dd`` at depth t of the probe rays ``o + t d`` (..., 3), scatters the light of a
+    point (or spot) light at ``pos`` towards the camera; ``r`` (...): a lower bound on the vertex's distance to
+    the light (:func:`sample_bound_image`'s). Mitsuba's cos = wi . wo = d . (x - pos) / |x - pos|, the cosine of
+    the angle theta between d and x - pos, which falls from pi to 0 as t grows along a ray: the peak (theta = pi
+    for g > 0, 0 for g < 0) is nearest at the ray's first vertex in the box (g > 0) or its last (g < 0). The box
+    is widened by the rays' spread (a vertex of a neighbouring ray lies within it of the probe ray at the same t)
+    and theta moved towards the peak by the angle the spread can turn d (2 asin(dd / 2)) and x - pos
+    (asin(spread / r)). 0 where no ray of the pixel meets the box.
+
+    With the largest value over every angle instead, a g = 0.9 medium under a point light outside it had a
+    floor thousands of times its light (max|t| 0.01 for a wrong raycast that gave 52 under a sun at g = 0)."""
+    lo, hi, pos = (np.asarray(v, np.float64) for v in (lo, hi, pos))
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    t_far = np.linalg.norm(o[..., None, :] - corners, axis=-1).max(axis=-1)  # |d| = 1: no vertex beyond it
+    spread = do + t_far * dd
+    lo2, hi2 = lo - spread[..., None], hi + spread[..., None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ta, tb = (lo2 - o) / d, (hi2 - o) / d
+    parallel = d == 0.0  # inside the slab: any t; outside: none
+    inside = (o >= lo2) & (o <= hi2)
+    t_lo = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb))
+    t_hi = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb))
+    t0, t1 = np.maximum(t_lo.max(axis=-1), 0.0), t_hi.min(axis=-1)
+    hit = t1 >= t0
+    t = np.where(hit, t0 if g > 0 else t1, 0.0)
+    v = o + t[..., None] * d - pos
+    n = np.linalg.norm(v, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.where(n > 0, np.einsum("...k,...k->...", d, v) / n, -1.0 if g > 0 else 1.0)
+    turn = 2.0 * np.arcsin(np.clip(dd / 2.0, 0.0, 1.0)) + np.arcsin(np.clip(spread / r, 0.0, 1.0))
+    theta = np.arccos(np.clip(c, -1.0, 1.0))
+    theta = np.minimum(theta + turn, math.pi) if g > 0 else np.maximum(theta - turn, 0.0)
+    p = (1.0 - g * g) / (4 * math.pi * (1.0 + g * g + 2.0 * g * np.cos(theta)) ** 1.5)
+    return np.where(hit, p, 0.0)
 
 
 def film_srgb(scene):
