@@ -52,16 +52,38 @@ def test_storage_quantization_matches_twin(rng):
     from rcq.optics.transfer import LinearTF
 
     tf = LinearTF(np.c_[np.linspace(0, 200, 6), rng.uniform(0, 1, (6, 4)) ** 3])
+    # The twin's channel values before storage, float32-rounded as store_ref rounds them
+    x32 = classify_voxels_ref(grid, RaycastOptions(order="pre", tf=tf), (), (0, 0, 1)).astype(np.float32)
+    x32 = x32.astype(np.float64)
     for bits, enc in ((6, "linear"), (8, "sqrt"), (12, "linear"), (16, "sqrt")):
         opts = RaycastOptions(order="pre", tf=tf, storage_bits=bits, alpha_encoding=enc)
         got = np.array(classify_voxels(grid, opts, (), (0, 0, 1)), dtype=np.float64)
         ref = classify_voxels_ref(grid, opts, (), (0, 0, 1))
         levels = 2**bits - 1
-        # Codes agree except where float32 and float64 round a value lying
-        # within rounding of a code boundary differently: at most one code.
-        codes = np.abs(np.sqrt(got[..., 3]) - np.sqrt(ref[..., 3])) if enc == "sqrt" else np.abs(got - ref)
+        y = x32 * levels  # each channel's code position, rounded to the nearest code
+        # Where float32 and float64 round a value lying within rounding of a code boundary differently the
+        # codes differ, by one code, and only there. The kernel's channel value fma(s_k, v - x_k, c_k) of
+        # float32 c_k and s_k (|s_k (v - x_k)| <= 1 here) differs from the twin's float32 one by at most four
+        # half-ulps of a value <= 1 (c_k, s_k, the fma, the twin's own rounding): E = 2^-23, i.e. a code
+        # position within levels E of the boundary k + 1/2. The sqrt encoding codes sqrt(alpha), taken in
+        # float32 (half an ulp of it, 2^-24 sqrt(alpha)), a's error E halved over sqrt(alpha) to first order.
+        # (Before: a mismatch in fewer than 0.1 % of the voxels; but fog.xml's grid holds two values, 1 and
+        # 200, so one value's code at a boundary changes 1/32 or 31/32 of the voxels: seed 2933741072, 16 bits
+        # sqrt, alpha at v = 200 at code position 7328.49994 (7328.50005 after the float32 sqrt), 3.1 % of
+        # the voxels; 2 of 470 seeds. Measured over 1000 seeds: |kernel - twin| at most 0.50
+        # of E, the sqrt's at most 0.55 of its bound; the mismatches 0.06 and 0.18 of delta from the boundary.)
+        E = 2.0**-23
+        delta = np.full(y.shape, levels * E)
+        if enc == "sqrt":
+            got[..., 3], ref[..., 3] = np.sqrt(got[..., 3]), np.sqrt(ref[..., 3])
+            root = np.sqrt(x32[..., 3])
+            y[..., 3] = root * levels
+            delta[..., 3] = levels * (2.0**-24 * root + E / (2 * np.maximum(root, 1e-30)))
+        codes = np.abs(got - ref)
         assert codes.max() <= 1.0 / levels + 1e-7
-        assert np.mean(codes > 1e-7) < 1e-3
+        off = codes > 1e-7
+        tie = np.abs(y - np.floor(y) - 0.5)
+        assert np.all(tie[off] <= delta[off]), (bits, enc, np.argwhere(off)[:3], (tie[off] / delta[off]).max())
 
 
 def test_sqrt_encoding_keeps_thin_fog():
