@@ -443,42 +443,43 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         _refuse_other_variant(self)
         _refuse_frozen("a reverse-mode derivative (render_backward)")
         self._refuse_underived(scene, params)
-        calling = _render_op_calling(sys._getframe(1), "backward")
-        changed = _sensor_changes(calling)
-        # mi.render's op: its own rays (the primal's seed and spp) and the final state its render kept of them
-        op, kept = self._calling_render_op(scene, sys._getframe(1), "backward", sensor, params)
-        final = None
-        if op is not None:
-            seed, spp = op.seed[0], _rays_spp(op)
-        with dr.suspend_grad():
-            film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
-            if kept is not None:  # (the key read with _rays' samples a pixel)
-                self.renderer.grids(scene)
-                key, options, state = kept
-                # (the state's T, or its pieces alone: one value a ray)
-                width = dr.width(state["T"]) if "T" in state else dr.width(state["intervals"][0][0])
-                if (options is self.renderer.options and key == self._final_key(scene, sensor, params, spp)
-                        and width == dr.width(pos)):
-                    final = state
-            # The adjoint radiance of each ray: the splatting and weight division differentiated.
-            with dr.resume_grad():
-                L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
-                dr.enable_grad(L)
-                aovs = [dr.ones(mi.Float, dr.width(ray)) for _ in self.aov_names()]
-                for a in aovs:
-                    dr.enable_grad(a)
-                image = self._splat(film, spp, pos, ray, L, weight, aovs)
-                _refuse_other_shape(image, grad_in, op is not None)
-                if changed:  # (after the refusal of another film size, which names the change itself)
-                    _warn_sensor_changed(self, calling, changed, "backward pass (dr.backward)")
-                dr.set_grad(image, grad_in)
-                dr.enqueue(dr.ADMode.Backward, image)
-                dr.traverse(dr.ADMode.Backward)
-                dL, daovs = dr.grad(L), [dr.grad(a) for a in aovs]
-            film.clear()
-            del image, L, aovs
-            self.renderer.backward(scene, ray, sampler, dL, daovs[0] if daovs else None,
-                                   drop_rest=self._drop_rest, final=final)
+        with self.renderer.held_grids():  # the media read once in the backward pass (review96)
+            calling = _render_op_calling(sys._getframe(1), "backward")
+            changed = _sensor_changes(calling)
+            # mi.render's op: its own rays (the primal's seed and spp) and the final state its render kept of them
+            op, kept = self._calling_render_op(scene, sys._getframe(1), "backward", sensor, params)
+            final = None
+            if op is not None:
+                seed, spp = op.seed[0], _rays_spp(op)
+            with dr.suspend_grad():
+                film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
+                if kept is not None:  # (the key read with _rays' samples a pixel)
+                    self.renderer.grids(scene)
+                    key, options, state = kept
+                    # (the state's T, or its pieces alone: one value a ray)
+                    width = dr.width(state["T"]) if "T" in state else dr.width(state["intervals"][0][0])
+                    if (options is self.renderer.options and key == self._final_key(scene, sensor, params, spp)
+                            and width == dr.width(pos)):
+                        final = state
+                # The adjoint radiance of each ray: the splatting and weight division differentiated.
+                with dr.resume_grad():
+                    L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
+                    dr.enable_grad(L)
+                    aovs = [dr.ones(mi.Float, dr.width(ray)) for _ in self.aov_names()]
+                    for a in aovs:
+                        dr.enable_grad(a)
+                    image = self._splat(film, spp, pos, ray, L, weight, aovs)
+                    _refuse_other_shape(image, grad_in, op is not None)
+                    if changed:  # (after the refusal of another film size, which names the change itself)
+                        _warn_sensor_changed(self, calling, changed, "backward pass (dr.backward)")
+                    dr.set_grad(image, grad_in)
+                    dr.enqueue(dr.ADMode.Backward, image)
+                    dr.traverse(dr.ADMode.Backward)
+                    dL, daovs = dr.grad(L), [dr.grad(a) for a in aovs]
+                film.clear()
+                del image, L, aovs
+                self.renderer.backward(scene, ray, sampler, dL, daovs[0] if daovs else None,
+                                       drop_rest=self._drop_rest, final=final)
 
     #: tests only: a replay without the colour still to come (to show that the tests detect it)
     _drop_rest = False

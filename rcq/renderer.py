@@ -25,6 +25,7 @@ directions come from one seed per ray shared by the volumes.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import json
 import math
@@ -516,12 +517,33 @@ def _majorant(medium) -> float | None:
         return None
 
 
+#: :func:`_camera_pose`'s matrices read back, by the JIT variables' indices of the matrix (their variables held,
+#: so that no index is handed out again while it is here): the last few
+_POSES: dict = {}
+
+
+def _pose_bytes(matrix) -> bytes:
+    """A world transform's matrix as float64 bytes. Read back once per JIT variable: a read waits for every
+    kernel in flight (in a backward pass, the splat's adjoint's: review96), so a matrix whose variables were read
+    before (the same pose, not set again) is taken from :data:`_POSES`; a pose set through ``params.update()``
+    is a new variable, read anew."""
+    ids = tuple(i & 0xFFFFFFFF for i in dr.detail.collect_indices(matrix))
+    if not ids:  # (scalar variants: no JIT variable, nothing to wait for)
+        return np.array(matrix, dtype=np.float64).tobytes()
+    hit = _POSES.get(ids)
+    if hit is None:
+        if len(_POSES) >= 8:
+            _POSES.clear()
+        hit = _POSES[ids] = (dr.detach(matrix), np.array(matrix, dtype=np.float64).tobytes())
+    return hit[1]
+
+
 def _camera_pose(sensor):
     """What places a sensor's rays' origins (:func:`~rcq.march.extent.sensor_ray_origins`) and ends them
     (:func:`~rcq.march.extent.clip_in_medium`): its world transform, near and far clip (0.4 ms); None where
     the sensor has neither."""
     try:
-        matrix = np.array(sensor.world_transform().matrix, dtype=np.float64).tobytes()
+        matrix = _pose_bytes(sensor.world_transform().matrix)
     except Exception:  # noqa: BLE001 - a sensor plugin without a world transform
         return None
     clips = []
@@ -552,6 +574,8 @@ class VolumeRenderer:
         #: integrator rendering two scenes in turn (``mi.render(scene, integrator=rc)``) takes each one's
         #: grids and caches back instead of rebuilding them
         self._other_scene = None
+        #: (scene, grids) while :meth:`held_grids` holds them (one render or backward pass): :meth:`grids` read once
+        self._held = None
         #: When True, each render keeps the per-ray sample counts in
         #: ``last_steps`` (evaluated with the image, in the same kernel).
         self.count_samples = False
@@ -594,9 +618,27 @@ class VolumeRenderer:
         """The scene's (first) grid, rebuilt when the scene or its data changed."""
         return self.grids(scene)[0]
 
+    @contextlib.contextmanager
+    def held_grids(self):
+        """Within it (one ``mi.render`` or one backward pass, where no ``params.update()`` can come between),
+        :meth:`grids` reads a scene once: its later calls return the same grids without traversing the media
+        and reading their constants again (13 calls a sphere gradient, each a read-back of the albedo that
+        waited for the kernels in flight; review96). Nested: the outermost holds."""
+        if self._held is not None:
+            yield
+            return
+        self._held = ()
+        try:
+            yield
+        finally:
+            self._held = None
+
     def grids(self, scene) -> list[Grid]:
         """The scene's grids, one per medium in the order of their shapes, rebuilt when the scene or its
         data changed."""
+        held = self._held
+        if held and held[0] is scene:
+            return held[1]
         shapes = volume_shapes(scene)
         media = [mi.traverse(shape.interior_medium()) for shape in shapes]
         tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value", "sigma_t.value.values")
@@ -659,6 +701,8 @@ class VolumeRenderer:
         for g in self._grids:
             if g.data_format != self.options.data_format:
                 g.store(self.options.data_format)
+        if held is not None:
+            self._held = (scene, self._grids)
         return self._grids
 
     def _scene_state(self) -> tuple:
@@ -1536,9 +1580,12 @@ class VolumeRenderer:
                     if tensor is not None:  # the padding's adjoint, explicitly
                         dr.backward_from(tensor * fold_padding(padded, plan.grid.resolution),
                                          flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-                    else:  # through the attached lookup's padding gather
-                        dr.backward_from(dr.sum(attached.array * padded),
-                                         flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+                    else:  # through the attached lookup's padding gather: the padded gradient given to its
+                        # array and propagated (what backward_from(dr.sum(array * padded)) gave it, 1 * padded, without
+                        # evaluating that sum's primal: the padded gather's kernel and two reductions, review96)
+                        dr.accum_grad(attached.array, padded)
+                        dr.enqueue(dr.ADMode.Backward, attached.array)
+                        dr.traverse(dr.ADMode.Backward, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             dr.eval()
 
     #: the post-classified linear TF's colours and opacities by their explicit adjoint
