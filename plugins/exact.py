@@ -39,8 +39,10 @@ from rcq.errors import OptionError
 from rcq.march.exact import _rays, optical_depth_exact, optical_depth_exact_between
 from rcq.march.extent import (
     camera_outside_medium_message,
+    convex_shape,
     media_pieces,
     medium_intervals,
+    most_pieces,
     point_inside_shape,
     sensor_ray_origins,
     shape_is_grid_box,
@@ -89,6 +91,8 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         self._key = None
         self._scene = None  # the scene warned about shapes not drawn
         self._box = True
+        #: (scene, shape, camera inside) -> the most pieces a ray had in the shape last render (a guess: see _sample)
+        self._pieces_seen = {}
         self._origins_checked = set()  # (scene, sensor medium) whose rays' origins were checked, with these grids
         # the grids of the scene last rendered are kept: two Python threads rendering through one
         # integrator take turns (as raycast's)
@@ -142,9 +146,26 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
         elif len(grids) == 1 and len(grids[0].shapes) == 1:  # the shape's inside, clipped to the medium's box
             g = grids[0]
             inside0 = medium is not None and medium.ptr == g.medium.ptr
-            pieces = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
+            # the number of pieces guessed (the most found for this shape last time, else 1 for a convex one) and
+            # counted by the same walk, read back with its pieces (one kernel); a guess below the count walks
+            # again, counted first (review97: before, always counted first, a kernel and a wait of its own)
+            key = (id(scene), id(g.shape), bool(inside0))
+            guess = self._pieces_seen.get(key, 1 if convex_shape(g.shape) else None)
+            if guess is None:
+                pieces = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
+                found = len(pieces)
+            else:
+                pieces, count = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0,
+                                                 k_max=guess, counts=True)
+                dr.eval(pieces, count)
+                found = most_pieces(count)
+                if found > guess:  # some pieces dropped: walked again, counted
+                    pieces = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
+            self._pieces_seen[key] = found
+            if len(self._pieces_seen) > 256:
+                self._pieces_seen = {key: found}
             tau = np.zeros(o.shape[0])
-            for t_in, t_out in pieces:
+            for t_in, t_out in pieces[:found]:  # (the pieces beyond the count are empty: tau 0)
                 tau += optical_depth_exact_between(g, o, d, np.array(dr.maximum(t_in, 0.0), dtype=np.float64),
                                                    np.array(t_out, dtype=np.float64))
         else:  # several media (or one in several shapes): each piece in its medium by volpath's rule

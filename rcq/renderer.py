@@ -1429,7 +1429,11 @@ class VolumeRenderer:
         rays = max(dr.width(ray.o), dr.width(ray.d))
         # the linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass")
         one_pass = final is None and self._tf_one_pass(plan.opts, tf_inputs, rays)
-        with dr.suspend_grad():
+
+        def primal_adjoints():
+            """The primal's final state and dC, dT (evaluated with it: the primal march's kernel)."""
+            keep.clear()
+            kept = None
             if one_pass:  # TF mode (a colour); the final state comes at the replay's end
                 colour, T, acc = True, None, None
                 # as trace() has it: hide_emitters leaves the environment seen directly out of the image
@@ -1441,6 +1445,7 @@ class VolumeRenderer:
                 C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
                                             None if sampler is None else sampler.clone(),
                                             plan=plan if primal is None else primal, keep=keep, intervals=pieces)
+                kept = keep.get("intervals")
                 colour, acc = C is not None, keep["acc"]
             # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T)
             n = max(dr.width(ray.o), dr.width(ray.d), dr.width(dL))  # an orthographic camera's d is one value
@@ -1459,7 +1464,26 @@ class VolumeRenderer:
                 dC, dT = dr.grad(C_probe), dr.grad(T_probe)
             if d_opacity is not None:
                 dT = dT - d_opacity
-            dr.eval(acc, T, dC, dT)
+            dr.eval(acc, T, dC, dT, kept)
+            return colour, T, acc, L_env, dC, dT
+
+        # the primal march (no kept state of these rays, e.g. primal_rays=False): a medium in a shape that is not
+        # its grid's box guesses its rays' number of pieces (guess_pieces) and checks it after the primal's kernel,
+        # marching the primal again counted where the guess was low (nothing is added to a gradient before the
+        # replay). Before (review93), counted first: a walk, read back before the march (review97)
+        guessing = not one_pass and final is None and pieces is None and self.guess_pieces
+        with dr.suspend_grad():
+            self._piece_checks = [] if guessing else None
+            try:
+                colour, T, acc, L_env, dC, dT = primal_adjoints()
+                if self._piece_checks and not self.pieces_as_guessed():
+                    colour, T, acc, L_env, dC, dT = primal_adjoints()  # (_piece_checks None: counted)
+            finally:
+                self._piece_checks = None
+            # the primal march's own pieces (guessed or counted, evaluated with it): the replay marches them
+            # instead of walking the shape again (a second count, read back before the replay's kernel)
+            if pieces is None and keep.get("intervals") is not None:
+                pieces = keep["intervals"]
             replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
                             T, drop_rest=drop_rest)
             attached = plan.grid.lookup
