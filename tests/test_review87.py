@@ -216,7 +216,8 @@ def _marches(scene):
 def test_the_pieces_count_toward_the_kept_states_cap(one_thread, monkeypatch, tmp_path):
     """Physical absorption in the sphere keeps 12 bytes a ray (T 4, its piece 8): 2880 bytes for the 240 rays.
     Under a cap of 2880 the state is kept (1 walk, 2 marches: the render's, the replay); under 2879 none is
-    (the backward walks and marches its primal again: 3 walks, 3 marches), with the same gradient bit for bit.
+    (the backward marches its primal again: 3 marches; 2 walks since review97, whose replay marches the backward
+    primal's pieces: 3 before, the replay walked again), with the same gradient bit for bit.
     (A list of pieces counted as one array, 4 bytes a ray, would have kept it under 2879.)"""
     import weakref
 
@@ -232,7 +233,7 @@ def test_the_pieces_count_toward_the_kept_states_cap(one_thread, monkeypatch, tm
         g = _through_mi_render(scene, ["data"])
         got[cap] = (n[0], marches[0], g)
     assert got[2880][:2] == (1, 2)
-    assert got[2879][:2] == (3, 3)
+    assert got[2879][:2] == (2, 3)
     assert _equal(got[2880][2], got[2879][2]), _rel(got[2880][2], got[2879][2])
 
 
@@ -270,14 +271,15 @@ def test_a_change_between_the_render_and_the_backward_walks_the_shape_again(one_
     """``img = mi.render(scene, params, seed=7)``, then the sphere's ``to_world`` (through params, the grid left
     where it was), the sensor, the data or the cube mesh's ``vertex_positions`` changed, then ``dr.backward``:
     the kept pieces (of the old shape, of the old rays) are not used, the backward walks the shape again for its
-    primal and its replay (3 walks in all, as before), and the gradient is that of the code that walks it at
+    primal, whose pieces its replay marches (2 walks in all since review97; 3 before, the replay walked again), and
+    the gradient is that of the code that walks it at
     the new state (render_backward at seed 7 after the same change), bit for bit. With the key's shape
     transforms and boxes taken out, the stale pieces of the sphere moved were replayed (1 walk) and the
     gradient was 0.67 of its largest entry off (measured; the mesh's vertices moved: 0.90)."""
     scene = _scene(kind, tmp_path)
     n = _walks(monkeypatch)
     got = _through_mi_render(scene, ["data"], change)
-    assert n[0] == 3
+    assert n[0] == 2
     want = _direct(_scene(kind, tmp_path), ["data"], change)
     assert max(float(np.abs(x).max()) for x in want) > 1e-3
     assert _equal(got, want), _rel(got, want)
