@@ -421,19 +421,41 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         op, _ = self._calling_render_op(scene, sys._getframe(1), "forward", sensor, params)
         if op is not None:  # mi.render's op: the derivative of the image it rendered, its rays
             seed, spp = op.seed[0], _rays_spp(op)
-        with dr.suspend_grad():
-            film, sampler, spp, ray, weight, pos = self._rays(scene, sensor, seed, spp)
-            with dr.resume_grad():
-                plan = self.renderer.gradient_plan(scene)
-                # The parameters' tangents exist before the loop is recorded (Mitsuba's render op sets them
-                # before it calls this), so the symbolic loop (one kernel) carries them as the primal's
-                # values; memory does not grow with the steps (forward_loop_mode). A loop inside the loop
-                # (single scattering's shadow march) needs the evaluated loop (MarchPlan.nested_loops).
-                plan.loop_mode = "evaluated" if plan.nested_loops else self.forward_loop_mode
-                L, aovs = self.renderer.sample(scene, ray, mi.Bool(True), sampler, plan=plan)
-                image = self._splat(film, spp, pos, ray, L, weight, aovs)
-                dr.forward_to(image)
-        return dr.grad(image)  # outside suspend_grad, which reads gradients as zero
+        R = self.renderer
+        # a medium in a shape that is not its grid's box: the march's pieces a ray guessed (guess_pieces) and
+        # checked after the derivative's kernel (evaluated here), instead of counted first (a walk read back
+        # before the march). dr.forward_to clears the parameters' tangents (ADFlag.Default): they are held
+        # first, and a guess below the count sets them again and derives the image again, counted (review97)
+        with dr.resume_grad():
+            tangents = [(v, dr.grad(v)) for v in R.gradient_inputs(scene).values()] if R.guess_pieces else None
+        for attempt in (0, 1):
+            R._piece_checks = [] if tangents is not None and attempt == 0 else None
+            try:
+                with dr.suspend_grad():
+                    film, sampler, spp_, ray, weight, pos = self._rays(scene, sensor, seed, spp)
+                    with dr.resume_grad():
+                        plan = R.gradient_plan(scene)
+                        # The parameters' tangents exist before the loop is recorded (Mitsuba's render op sets
+                        # them before it calls this), so the symbolic loop (one kernel) carries them as the
+                        # primal's values; memory does not grow with the steps (forward_loop_mode). A loop inside
+                        # the loop (single scattering's shadow march) needs the evaluated loop
+                        # (MarchPlan.nested_loops).
+                        plan.loop_mode = "evaluated" if plan.nested_loops else self.forward_loop_mode
+                        L, aovs = R.sample(scene, ray, mi.Bool(True), sampler, plan=plan)
+                        image = self._splat(film, spp_, pos, ray, L, weight, aovs)
+                        dr.forward_to(image)
+                grad = dr.grad(image)  # outside suspend_grad, which reads gradients as zero
+                if not R._piece_checks:
+                    return grad
+                dr.eval(grad)  # the derivative's kernel, the pieces' counts with it
+                if R.pieces_as_guessed():
+                    return grad
+                with dr.resume_grad():
+                    for v, t in tangents:
+                        dr.set_grad(v, t)
+            finally:
+                R._piece_checks = None
+        raise AssertionError("unreachable: the second derivative counts its pieces")  # pragma: no cover
 
     @_one_thread_at_a_time
     @_sensor_forgotten

@@ -203,3 +203,73 @@ def test_the_exact_reference_walks_again_where_the_camera_adds_a_piece(monkeypat
     mi.render(dropped, seed=1)
     _move_camera(dropped)
     assert float(np.abs(np.array(mi.render(dropped, seed=2)) - want).max()) > 0.05
+
+
+def _forward(scene, monkeypatch, forget=False):
+    """``(forward-mode derivative of the image along the data, walks in dr.forward_to)``: ``mi.render(scene,
+    params)`` then a tangent set on the data (a fixed random field) and ``dr.forward_to(image)``. ``forget``: the
+    pieces remembered after the render made 1 a ray (a guess below the count)."""
+    params = mi.traverse(scene)
+    params.keep([DATA])
+    dr.enable_grad(params[DATA])
+    params.update()
+    img = mi.render(scene, params, seed=4)
+    if forget:
+        for seen in scene.integrator().renderer._piece_counts.values():
+            seen.clear()
+            seen.append(1)
+    shape = params[DATA].shape
+    dr.set_grad(params[DATA], mi.TensorXf(np.random.default_rng(2).uniform(-1, 1, shape).astype(np.float32)))
+    n = _walks(monkeypatch)
+    dr.forward_to(img)
+    walks = n[0]
+    monkeypatch.undo()
+    return np.array(dr.grad(img)), walks
+
+
+@pytest.mark.parametrize("kind,change,walks,pieces", CASES,
+                         ids=["sphere", "cube mesh", "torus mesh", "camera moved to the torus's side",
+                              "a guess below the count"])
+def test_a_forward_mode_derivative_guesses_its_pieces(monkeypatch, tmp_path, kind, change, walks, pieces):
+    """``mi.render(scene, params)``, a tangent on the grid's data, ``dr.forward_to(image)`` (raycast's
+    ``render_forward``). Before, the derivative walked the shape twice (a count read back, then the march's walk:
+    still so with ``guess_pieces`` off); now once on the sphere, the cube mesh, the upright torus (2 pieces,
+    remembered) and the moved camera's torus side (2 pieces, counted by the image's render). With the remembered
+    count made 1 after the render (a guess below the count) the derivative is checked after its kernel, the
+    data's tangent set again (dr.forward_to cleared it) and the image derived again counted (3 walks). The
+    derivative equals the counted one bit for bit (no scatter: any thread count)."""
+    out = []
+    for guess in (True, False):
+        scene = _scene(kind, tmp_path)
+        R = scene.integrator().renderer
+        R.guess_pieces = guess
+        mi.render(scene, seed=0)
+        if change is not None:
+            _move_camera(scene)
+        out.append(_forward(scene, monkeypatch, forget=guess and change == "low"))
+        if guess:
+            assert max(max(v) for v in R._piece_counts.values()) >= pieces
+    (d_g, walks_g), (d_c, walks_c) = out
+    assert walks_c == 2
+    assert walks_g == walks
+    assert float(np.abs(d_c).max()) > 1e-3
+    assert np.array_equal(d_g, d_c), float(np.abs(d_g - d_c).max())
+
+
+def test_a_low_guess_in_forward_mode_would_drop_a_piece(monkeypatch, tmp_path):
+    """The check is what keeps the moved camera's derivative right: made to pass, with 1 piece remembered, the
+    forward-mode derivative marches 1 piece a ray where the rays through the torus's hole have 2 and differs
+    from the counted one. (The data's tangent set again after the check is needed too: with that taken out,
+    measured, the derivative after a low guess was all zeros, dr.forward_to having cleared the tangent, and the
+    "a guess below the count" case above failed.)"""
+    scene, other = _scene("torus flat", tmp_path), _scene("torus flat", tmp_path)
+    other.integrator().renderer.guess_pieces = False
+    for s in (scene, other):
+        mi.render(s, seed=0)
+        _move_camera(s)
+    R = scene.integrator().renderer
+    with monkeypatch.context() as m:
+        m.setattr(type(R), "pieces_as_guessed", lambda self: setattr(self, "_piece_checks", None) or True)
+        d_g, _ = _forward(scene, m, forget=True)
+    d_c, _ = _forward(other, monkeypatch)
+    assert float(np.abs(d_g - d_c).max()) > 1e-3
