@@ -651,6 +651,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         final = {} if self._finals is not None and (self._keeping or self._pieces) else None
         noted = self.renderer.sensor is None and _rendered_sensor(sys._getframe(1), scene)
         if noted:  # an outer integrator's render (aov, moment) of mi.render's sensor: shaded for its view
+            # (its pieces counted first, as before review93: that render's kernel runs in Mitsuba's C++ render of
+            # the outer integrator, after this returns, and no code of raycast's runs after it to read a guess's
+            # count and render again, so a guess cannot be checked; _piece_checks is None here)
             self.renderer.sensor = noted
         try:
             L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True,

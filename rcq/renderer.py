@@ -1282,7 +1282,12 @@ class VolumeRenderer:
     #: frame on the 256^2 sphere of benchmarks/grad_cost_shaped.py, 8 to 20 ms on its 12-triangle cube mesh and
     #: on a torus mesh; review93). More pieces than a ray has are empty, marched by none of its lanes: the same
     #: image bit for bit. A guess below the count (a camera moved so that rays cross a torus's tube twice)
-    #: renders again, counted. False: counted every time (the code before)
+    #: renders again, counted. Checked so too (review97): the plugin's ``render_forward`` (after the derivative's
+    #: kernel, the parameters' tangents set again for a second derivative) and :meth:`backward`'s primal march
+    #: (after its kernel, before the replay adds to a gradient); counted first still: an outer integrator's
+    #: render (aov, moment: no raycast code runs after its kernel) and the one-pass TF adjoint (no primal
+    #: march: its one kernel scatters the gradient, which a second pass would add again). False: counted every
+    #: time (the code before)
     guess_pieces = True
     #: how many renders' counts a guess remembers (the torus of benchmarks/review93_frames.py has 3 pieces on
     #: some rays in 13 of 40 frames, 2 in the others: float rounding at its mesh's edges)
