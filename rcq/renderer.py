@@ -1326,7 +1326,12 @@ class VolumeRenderer:
     #: frame on the 256^2 sphere of benchmarks/grad_cost_shaped.py, 8 to 20 ms on its 12-triangle cube mesh and
     #: on a torus mesh; review93). More pieces than a ray has are empty, marched by none of its lanes: the same
     #: image bit for bit. A guess below the count (a camera moved so that rays cross a torus's tube twice)
-    #: renders again, counted. False: counted every time (the code before)
+    #: renders again, counted. Checked so too (review97): the plugin's ``render_forward`` (after the derivative's
+    #: kernel, the parameters' tangents set again for a second derivative) and :meth:`backward`'s primal march
+    #: (after its kernel, before the replay adds to a gradient); counted first still: an outer integrator's
+    #: render (aov, moment: no raycast code runs after its kernel) and the one-pass TF adjoint (no primal
+    #: march: its one kernel scatters the gradient, which a second pass would add again). False: counted every
+    #: time (the code before)
     guess_pieces = True
     #: how many renders' counts a guess remembers (the torus of benchmarks/review93_frames.py has 3 pieces on
     #: some rays in 13 of 40 frames, 2 in the others: float rounding at its mesh's edges)
@@ -1473,7 +1478,11 @@ class VolumeRenderer:
         rays = max(dr.width(ray.o), dr.width(ray.d))
         # the linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass")
         one_pass = final is None and self._tf_one_pass(plan.opts, tf_inputs, rays)
-        with dr.suspend_grad():
+
+        def primal_adjoints():
+            """The primal's final state and dC, dT (evaluated with it: the primal march's kernel)."""
+            keep.clear()
+            kept = None
             if one_pass:  # TF mode (a colour); the final state comes at the replay's end
                 colour, T, acc = True, None, None
                 # as trace() has it: hide_emitters leaves the environment seen directly out of the image
@@ -1485,6 +1494,7 @@ class VolumeRenderer:
                 C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
                                             None if sampler is None else sampler.clone(),
                                             plan=plan if primal is None else primal, keep=keep, intervals=pieces)
+                kept = keep.get("intervals")
                 colour, acc = C is not None, keep["acc"]
             # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T)
             n = max(dr.width(ray.o), dr.width(ray.d), dr.width(dL))  # an orthographic camera's d is one value
@@ -1503,7 +1513,26 @@ class VolumeRenderer:
                 dC, dT = dr.grad(C_probe), dr.grad(T_probe)
             if d_opacity is not None:
                 dT = dT - d_opacity
-            dr.eval(acc, T, dC, dT)
+            dr.eval(acc, T, dC, dT, kept)
+            return colour, T, acc, L_env, dC, dT
+
+        # the primal march (no kept state of these rays, e.g. primal_rays=False): a medium in a shape that is not
+        # its grid's box guesses its rays' number of pieces (guess_pieces) and checks it after the primal's kernel,
+        # marching the primal again counted where the guess was low (nothing is added to a gradient before the
+        # replay). Before (review93), counted first: a walk, read back before the march (review97)
+        guessing = not one_pass and final is None and pieces is None and self.guess_pieces
+        with dr.suspend_grad():
+            self._piece_checks = [] if guessing else None
+            try:
+                colour, T, acc, L_env, dC, dT = primal_adjoints()
+                if self._piece_checks and not self.pieces_as_guessed():
+                    colour, T, acc, L_env, dC, dT = primal_adjoints()  # (_piece_checks None: counted)
+            finally:
+                self._piece_checks = None
+            # the primal march's own pieces (guessed or counted, evaluated with it): the replay marches them
+            # instead of walking the shape again (a second count, read back before the replay's kernel)
+            if pieces is None and keep.get("intervals") is not None:
+                pieces = keep["intervals"]
             replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
                             T, drop_rest=drop_rest)
             attached = plan.grid.lookup
