@@ -517,33 +517,16 @@ def _majorant(medium) -> float | None:
         return None
 
 
-#: :func:`_camera_pose`'s matrices read back, by the JIT variables' indices of the matrix (their variables held,
-#: so that no index is handed out again while it is here): the last few
-_POSES: dict = {}
-
-
-def _pose_bytes(matrix) -> bytes:
-    """A world transform's matrix as float64 bytes. Read back once per JIT variable: a read waits for every
-    kernel in flight (in a backward pass, the splat's adjoint's: review96), so a matrix whose variables were read
-    before (the same pose, not set again) is taken from :data:`_POSES`; a pose set through ``params.update()``
-    is a new variable, read anew."""
-    ids = tuple(i & 0xFFFFFFFF for i in dr.detail.collect_indices(matrix))
-    if not ids:  # (scalar variants: no JIT variable, nothing to wait for)
-        return np.array(matrix, dtype=np.float64).tobytes()
-    hit = _POSES.get(ids)
-    if hit is None:
-        if len(_POSES) >= 8:
-            _POSES.clear()
-        hit = _POSES[ids] = (dr.detach(matrix), np.array(matrix, dtype=np.float64).tobytes())
-    return hit[1]
-
-
 def _camera_pose(sensor):
     """What places a sensor's rays' origins (:func:`~rcq.march.extent.sensor_ray_origins`) and ends them
     (:func:`~rcq.march.extent.clip_in_medium`): its world transform, near and far clip (0.4 ms); None where
     the sensor has neither."""
     try:
-        matrix = _pose_bytes(sensor.world_transform().matrix)
+        # read back each time (review96 cached it by the matrix's JIT indices to spare the backward pass a wait: a
+        # hit skipped the read, a miss read and so ran the kernels scheduled by then, so the kernels a frame
+        # launched depended on the cache's history: tests/test_review7.py's kernel-reuse tests failed in 1 to 3
+        # of 8 runs under pytest-xdist, never reading every time)
+        matrix = np.array(sensor.world_transform().matrix, dtype=np.float64).tobytes()
     except Exception:  # noqa: BLE001 - a sensor plugin without a world transform
         return None
     clips = []

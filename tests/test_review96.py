@@ -9,8 +9,10 @@ transform once (``_camera_pose``, for the camera-outside check's key): 8 read-ba
 nearly all the camera's, read after the splat's adjoint had been launched). And it took the padded grid's gradient to
 the scene's tensor as ``dr.backward_from(dr.sum(padded_array * padded_grad))``, whose primal (the padded
 gather's values times the gradient, summed: a kernel and two reductions) nobody reads. Now the media are read
-once a backward pass (``VolumeRenderer.held_grids``), a matrix once per JIT variable (``_pose_bytes``: a pose
-set through ``params.update()`` is a new variable, read anew), and the padded gradient is given to the padded
+once a backward pass (``VolumeRenderer.held_grids``), the camera's matrix still once (review96 read it once per
+JIT variable, but a cache hit skipped the read that, on a miss, ran the kernels scheduled by then: a frame's
+kernels depended on the cache's history, and tests/test_review7.py's kernel-reuse tests failed in 1 to 3 of 8
+runs under pytest-xdist; the lead took the cache out), and the padded gradient is given to the padded
 array's AD variable directly (``dr.accum_grad`` + ``dr.traverse``): 30 kernels where there were 34, the same
 gradient bit for bit (the kept state's key semantics: tests/test_review71, 83, 87, 95).
 """
@@ -98,7 +100,7 @@ def test_the_backward_pass_reads_the_media_once_and_waits_for_no_kernel(monkeypa
     dr.backward(dr.sum(img * _weights(), axis=None))
     monkeypatch.undo()
     assert shapes[0] == 1
-    assert len(counting.reads) == 1, counting.reads
+    assert sorted(counting.reads) == ["Float", "Matrix4f"], counting.reads  # the albedo, the camera's pose
     assert np.abs(np.array(dr.grad(params[DATA]))).max() > 0
     # a new pose: read (a new variable), so that the camera check sees where the camera is now
     renderer = scene.integrator().renderer
