@@ -437,6 +437,11 @@ class DataLookup:
         self.filter = filter
         self.lo, self.step = 0.0, 1.0
         self.array = dr.gather(mi.Float, array, padding_index(self.res))
+        # evaluated now, in a kernel of its own (as before): left lazy, the march's first gather of it
+        # evaluated it while the march was being traced, and with it every variable scheduled by then, such
+        # as the shape walk's count of pieces (rcq.renderer's _shape_pieces), which then ran as a kernel of its
+        # own (419 ops, 6.5 ms on the cube mesh at 256^2) instead of inside the march's kernel (review98)
+        dr.eval(self.array)
         self.strides = padded_strides(self.res)
         return self
 
