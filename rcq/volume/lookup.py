@@ -441,9 +441,14 @@ class DataLookup:
         # evaluated it while the march was being traced, and with it every variable scheduled by then, such
         # as the shape walk's count of pieces (rcq.renderer's _shape_pieces), which then ran as a kernel of its
         # own (419 ops, 6.5 ms on the cube mesh at 256^2) instead of inside the march's kernel (review98)
-        dr.eval(self.array)
+        if cls.evaluate_padding:
+            dr.eval(self.array)
         self.strides = padded_strides(self.res)
         return self
+
+    #: :meth:`attached` evaluates the padded array when it makes it (review98); False: left lazy, evaluated by
+    #: the march's first gather of it (the code before: benchmarks/review98_padding.py compares the two)
+    evaluate_padding = True
 
     def detached(self) -> "DataLookup":
         """This lookup with its array detached from the AD graph (the same values; an attached lookup's
