@@ -21,8 +21,6 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from rcq.march.adjoint import expand_copies
-
 W, H = 16, 12
 T = mi.ScalarTransform4f
 DATA = "medium_shape.interior_medium.sigma_t.data"
@@ -62,10 +60,8 @@ def _derivative(scene, kind, guess=True):
     params.keep([DATA])
     dr.enable_grad(params[DATA])
     params.update()
-    # rcq.march.adjoint.expand_copies reads Dr.Jit's kernel history once and then turns the history off (not
-    # back to what it was): read before the history is recorded here
-    expand_copies()
-    # the history on before mi.render: Dr.Jit runs the render op's derivative under the JIT flags of its making
+    # the history on before mi.render: switched on after it, none of the derivative's kernels were recorded
+    # (dr.flag(KernelHistory) read False inside raycast's render_backward / render_forward: measured)
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         img = mi.render(scene, params, seed=5)
@@ -94,10 +90,10 @@ def test_walk_inside_the_march_kernel(shape, kind, tmp_path, one_thread):
     """A user differentiates the image of a medium in a cube mesh or a torus through ``mi.render``, forward
     (``dr.forward_to``) or backward with ``primal_rays = False``. Before: three ray-wide kernels of more than
     100 ops, the first the shape's walk alone (421 ops; its count, evaluated because the march's trace evaluated
-    the padded grid), then the march (718 forward, 722 backward) and the derivative (1079, 575: the cube here).
-    Now two: the march with the walk inside it (one op more) and the derivative. The derivative is bit for bit
-    the one with the pieces counted first (guess_pieces off: three kernels there, its count read back by
-    design; one thread: the same order of the gradient's scatter-adds)."""
+    the padded grid), then the march (717 forward, 722 backward) and the derivative (1078, 470: the cube here).
+    Now two: the march with the walk inside it (718, 723: one op more) and the derivative (1078, 470). The
+    derivative is bit for bit the one with the pieces counted first (guess_pieces off: three kernels there, its
+    count read back by design; one thread: the same order of the gradient's scatter-adds)."""
     scene = _scene(shape, tmp_path)
     _derivative(scene, kind)  # traced and compiled once
     g, kernels = _derivative(scene, kind)
