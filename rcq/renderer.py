@@ -747,7 +747,8 @@ class VolumeRenderer:
                 "mode clamps extinction at 0 (as volpath's majorant-based tracking cannot use them either)",
                 stacklevel=3,
             )
-        top = float(g.scale) * float(g.data.max())
+        data_max = float(g.data.max())  # (once: a pass over the grid on the host, each rebuild of it)
+        top = float(g.scale) * data_max
         majorant = _majorant(g.medium)
         if majorant is not None and top > 0.0 and majorant < top * (1.0 - 1e-6):
             # a gridvolume's max_value below its data's largest value (Mitsuba takes it unchecked)
@@ -758,10 +759,10 @@ class VolumeRenderer:
                 "is above the majorant as a real one, tracking an extinction of at most the majorant there "
                 "(measured: a blob of largest extinction 1.65 under a majorant of 0.6, image mean 0.8952 against "
                 "raycast's 0.8844, 21 standard errors apart in one pixel); raycast renders the grid's own values; "
-                f"remove the gridvolume's max_value, or set it to {float(g.data.max()):.6g} or more",
+                f"remove the gridvolume's max_value, or set it to {data_max:.6g} or more",
                 stacklevel=3,
             )
-        if g.scale < 0.0 and float(g.data.max()) > 0.0:  # negative extinction wherever the data are positive
+        if g.scale < 0.0 and data_max > 0.0:  # negative extinction wherever the data are positive
             warnings.warn(
                 f"the medium's scale is negative ({g.scale:g}): its extinction scale * sigma_t is negative where "
                 "the data are positive, and physical mode clamps it at 0 there (the medium is transparent)",
