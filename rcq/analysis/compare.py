@@ -66,6 +66,7 @@ from rcq.errors import OptionError
 from rcq.io import images as io
 from rcq.io.scene import load_scene_with, render
 from rcq.march.extent import clip_in_medium, sensor_position
+from rcq.optics.phase import hg_ref
 from rcq.volume.grid import undrawn_shapes
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
@@ -199,7 +200,7 @@ def directional_phase_bound(d, dd, travel, g: float) -> np.ndarray:
     turn = 2.0 * np.arcsin(np.clip(np.asarray(dd, np.float64) / 2.0, 0.0, 1.0))
     a = np.arccos(c)
     a = np.minimum(a + turn, math.pi) if g > 0 else np.maximum(a - turn, 0.0)
-    return (1.0 - g * g) / (4 * math.pi * (1.0 + g * g + 2.0 * g * np.cos(a)) ** 1.5)
+    return hg_ref(np.cos(a), g)
 
 
 def point_phase_bound(o, d, do, dd, pos, lo, hi, g: float, r) -> np.ndarray:
@@ -236,8 +237,7 @@ def point_phase_bound(o, d, do, dd, pos, lo, hi, g: float, r) -> np.ndarray:
     turn = 2.0 * np.arcsin(np.clip(dd / 2.0, 0.0, 1.0)) + np.arcsin(np.clip(spread / r, 0.0, 1.0))
     theta = np.arccos(np.clip(c, -1.0, 1.0))
     theta = np.minimum(theta + turn, math.pi) if g > 0 else np.maximum(theta - turn, 0.0)
-    p = (1.0 - g * g) / (4 * math.pi * (1.0 + g * g + 2.0 * g * np.cos(theta)) ** 1.5)
-    return np.where(hit, p, 0.0)
+    return np.where(hit, hg_ref(np.cos(theta), g), 0.0)
 
 
 def film_srgb(scene):
