@@ -399,14 +399,14 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
     live, escaped = mi.Bool(True), mi.Bool(False)
     # the rays a far_clip ends in the sensor's medium (a surface beyond their maxt): escaped at maxt, which
     # volpath renders 0 where the medium has has_spectral_extinction (clip_in_medium), a homogeneous one too
-    clipped = (current >= 0) & ~scene.ray_test(ray) & scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time,
-                                                                              ray.wavelengths))
+    tests = (scene.ray_test(ray), scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time, ray.wavelengths)))
+    clipped = (current >= 0) & ~tests[0] & tests[1]
     # the rays the clips end in the sensor's medium (that far_clip, or a near_clip that starts them beyond its
     # shape): never a crack between a mesh's triangles (_filter_reach's cracks), so kept however few, and found
     # at the probe cells' corners too: the region such a clip cuts off can be a sliver along an edge of the film
     # that no probe ray meets (7.6 % of an edge pixel's area, its 16 probe rays outside it: volpath 0.928 against
     # raycast's 0.997 there, a FAIL)
-    by_clip = _clip_escapes(scene, sensor, ray, media[start] if start >= 0 else None)
+    by_clip = _clip_escapes(scene, sensor, ray, media[start] if start >= 0 else None, tests)
     for _ in range(max_hits):
         if not dr.any(live):
             break
@@ -440,20 +440,23 @@ def volpath_escapes(scene, sub: int | None = None, max_hits: int = MAX_HITS):
     return _filter_reach(hit, sub, radius) | _filter_reach(cut, sub, radius, cracks=False), names
 
 
-def _clip_escapes(scene, sensor, ray, medium) -> mi.Bool:
+def _clip_escapes(scene, sensor, ray, medium, tests=None) -> mi.Bool:
     """The camera rays ``ray`` that start in ``medium`` (the sensor's; None: none) and that the sensor's clips end
     in it, which volpath renders 0 (:func:`rcq.march.extent.clip_in_medium`): a far_clip before their first
     surface where one lies beyond it (with ``has_spectral_extinction``), a near_clip that starts them beyond the
     first surface from the camera (its position; an orthographic film's plane) with none ahead (a medium that
-    :func:`~rcq.march.extent.escapes_to_zero`)."""
+    :func:`~rcq.march.extent.escapes_to_zero`). ``tests``: ``scene.ray_test`` of ``ray`` and of ``ray`` to
+    infinity where the caller has them (each a trace of every ray)."""
     from rcq.march.extent import escapes_to_zero
 
     p = sensor_position(sensor)
     n = max(dr.width(ray.o), dr.width(ray.d))
     if medium is None or p is None or not escapes_to_zero(medium):
         return dr.zeros(mi.Bool, n)
-    ahead = scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time, ray.wavelengths))
-    out = (~scene.ray_test(ray) & ahead) if medium.has_spectral_extinction() else dr.zeros(mi.Bool, n)
+    if tests is None:
+        tests = (scene.ray_test(ray), scene.ray_test(mi.Ray3f(ray.o, ray.d, dr.inf, ray.time, ray.wavelengths)))
+    first, ahead = tests
+    out = (~first & ahead) if medium.has_spectral_extinction() else dr.zeros(mi.Bool, n)
     o, d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
     t = dr.dot(o - mi.Point3f(*(dr.opaque(mi.Float, float(c)) for c in p)), d)
     return out | ((t > scene.ray_intersect(mi.Ray3f(o - t * d, d)).t) & ~ahead)
