@@ -914,7 +914,7 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         masks = validate(scene_path, params, defines, spp, reference, progress=progress, keep=serial,
                          integrator=integrator, info=info)
         skipped = info.get("skipped", {})
-        total = len(list(itertools.product(*(v for _, v in params))))
+        total = math.prod(len(v) for _, v in params)
         for values, why in skipped.items():
             config = dict(zip([n for n, _ in params], values, strict=True))
             progress(f"skipped {config_name(config)} ({', '.join(f'{k}={v}' for k, v in config.items())}): {why}"
