@@ -60,6 +60,7 @@ import contextlib
 import csv
 import itertools
 import json
+import math
 import os
 import re
 import time
