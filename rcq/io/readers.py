@@ -845,10 +845,11 @@ def _voxel_bytes(size, components: int, pixel_id: int) -> int:
     return int(np.prod(size)) * int(components if probe.ndim > len(size) else 1) * probe.dtype.itemsize
 
 
-def _check_short(path: str) -> None:
-    """Refuse an uncompressed MetaImage whose voxels end before its header's size, before ITK reads it: MetaIO
-    prints "MetaImage: M_ReadElementsData: data not read completely" and "ideal = 61440 : actual = 36737" on
-    the process's stderr, two lines above rcq's one (review89)."""
+def _check_voxel_bytes(path: str) -> None:
+    """Refuse an uncompressed NRRD or MetaImage whose voxels do not fill its header's sizes exactly, before ITK
+    reads it: fewer (a file cut short; MetaIO prints "MetaImage: M_ReadElementsData: data not read completely"
+    and "ideal = 61440 : actual = 36737" on the process's stderr, two lines above rcq's one, review89) or more
+    (ITK reads the first ones, silently: a header that lies about the size, e.g. a slice count too small)."""
     import SimpleITK as sitk
 
     layout = _data_layout(path)
@@ -860,25 +861,17 @@ def _check_short(path: str) -> None:
         reader.ReadImageInformation()
     except RuntimeError:
         return  # ITK's own refusal stands
-    need = _voxel_bytes(reader.GetSize(), reader.GetNumberOfComponents(), reader.GetPixelID())
+    size = reader.GetSize()
+    need = _voxel_bytes(size, reader.GetNumberOfComponents(), reader.GetPixelID())
     have = os.path.getsize(layout[0]) - layout[1]
-    if have < need:
-        raise SceneError(_unreadable(path, f"MetaIO: data not read completely, {have} of {need} bytes"))
-
-
-def _check_data_size(path: str, size, components: int, pixel_id: int) -> None:
-    """Refuse an uncompressed NRRD or MetaImage whose voxels fill more than its header's sizes say (ITK reads
-    the first ones, silently: a header that lies about the size, e.g. a slice count too small)."""
-    layout = _data_layout(path)
-    if layout is None or not os.path.isfile(layout[0]):
+    if have == need:
         return
-    need = _voxel_bytes(size, components, pixel_id)
-    have = os.path.getsize(layout[0]) - layout[1]
-    if have > need:
-        dims = "x".join(str(v) for v in size)
-        raise SceneError(f"scan {path!r}: its header describes {dims} voxels ({need} bytes), but "
-                         f"{layout[0]!r} holds {have} bytes of voxels: a header that lies about the size (the "
-                         "sizes, the type or the byte skip); fix the header")
+    said = f"its header describes {'x'.join(str(v) for v in size)} voxels ({need} bytes)"
+    if have < need:
+        raise SceneError(f"scan {path!r} could not be read: {said} but {layout[0]!r} holds {have} bytes of voxels: "
+                         "the file is truncated, or its data file short")
+    raise SceneError(f"scan {path!r}: {said}, but {layout[0]!r} holds {have} bytes of voxels: a header that lies "
+                     "about the size (the sizes, the type or the byte skip); fix the header")
 
 
 def _unreadable(path: str, said: str, full: str = "") -> str:
@@ -2102,8 +2095,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                 reader.SetFileName(path)
                 reader.ReadImageInformation()
                 fast = _nifti_voxels(path, reader, volume)
-            if fast is None and low.endswith((".mha", ".mhd")):
-                _check_short(path)
+            if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
+                _check_voxel_bytes(path)
             img = sitk.ReadImage(path) if fast is None else None
         except RuntimeError as exc:
             said = str(exc).strip().splitlines()[-1]
@@ -2117,8 +2110,6 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             raise SceneError(_unreadable(path, said, str(exc))) from None
         finally:
             sitk.ProcessObject.SetGlobalWarningDisplay(shown)
-        if low.endswith((".nrrd", ".nhdr", ".mha", ".mhd")):
-            _check_data_size(path, img.GetSize(), img.GetNumberOfComponentsPerPixel(), img.GetPixelID())
         if low.endswith(".vtk") and img.GetDimension() == 2:  # DIMENSIONS x y 1: ITK's reader drops the z axis
             from rcq.io.vtkfile import legacy_slab
 
