@@ -346,6 +346,8 @@ def coerce(opt: Option, value):
 
 #: mi.traverse's names of a linear TF's control points, which no XML or set_options takes (review91)
 _TRAVERSED_ONLY = ("tf_points_value", "tf_points_color", "tf_points_alpha")
+#: the key of mi.traverse that holds each column of a linear TF's control points (value, r, g, b, alpha)
+_POINT_KEYS = ("tf_points_value",) + ("tf_points_color",) * 3 + ("tf_points_alpha",)
 
 
 def _unknown_hints(unknown) -> str:
@@ -553,29 +555,24 @@ class RaycastOptions:
                     transfer.check_float32_distinct(pts[:, 0], "'integrator.tf_points_value'")
                 try:
                     plain["tf"] = transfer.LinearTF(pts)
-                except OptionError as e:
-                    if "tf_points_value" in tf_values and "strictly increasing" in str(e):
-                        raise OptionError(f"{e}, assigned through 'integrator.tf_points_value' (float32 values: "
-                                          "points closer than float32's step there become equal)") from None
-                    # the key whose entry is refused (review91: "r must lie in [0, 1]" named the colours "or" the
-                    # opacities; a NaN from an optimiser's step named neither)
-                    text = str(e)
-                    which = ("tf_points_alpha" if ": alpha must" in text else
-                             "tf_points_color" if any(f": {c} must" in text for c in "rgb") else
-                             "tf_points_value" if "its value must be finite" in text else None)
+                except transfer.PointError as e:
+                    # the key whose entry is refused, by the column the TF names (review91: "r must lie in [0,
+                    # 1]" named the colours "or" the opacities; a NaN from an optimiser's step named neither)
+                    which = _POINT_KEYS[e.column]
                     if which not in tf_values:
                         raise
-                    if "must lie in [0, 1]" in text:
+                    if e.reason == "increasing":
+                        raise OptionError(f"{e}, assigned through 'integrator.{which}' (float32 values: points "
+                                          "closer than float32's step there become equal)") from None
+                    if e.reason == "range":
                         raise OptionError(f"{e}, assigned through 'integrator.{which}': an optimiser's step can "
                                           "leave [0, 1]; clip after each step, before params.update(opt): "
                                           "opt[key] = dr.clip(opt[key], 0, 1)") from None
-                    if "finite" in text and which == "tf_points_value":  # (not differentiable: no optimiser's)
+                    if which == "tf_points_value":  # (not differentiable: no optimiser's)
                         raise OptionError(f"{e}, assigned through 'integrator.{which}'") from None
-                    if "finite" in text:
-                        raise OptionError(f"{e}, assigned through 'integrator.{which}': a NaN or infinity after an "
-                                          "optimiser's step comes from its gradient (a NaN or infinity in the loss, "
-                                          "or the target image); check dr.grad before opt.step()") from None
-                    raise
+                    raise OptionError(f"{e}, assigned through 'integrator.{which}': a NaN or infinity after an "
+                                      "optimiser's step comes from its gradient (a NaN or infinity in the loss, "
+                                      "or the target image); check dr.grad before opt.step()") from None
             else:
                 fields = {f: getattr(tf, f) for f in set(_TF_FIELD.values()) if hasattr(tf, f)}
                 for name, value in tf_values.items():

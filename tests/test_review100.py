@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from rcq.errors import SceneError
+from rcq.errors import OptionError, SceneError
 
 # ---------------------------------------------------------------------------------------------------------
 # 1. one voxel-byte check for NRRD and MetaImage files, cut short or with bytes to spare
@@ -49,3 +49,59 @@ def test_a_scan_whose_voxels_do_not_fill_its_header_says_both_sizes(tmp_path, ex
                                   "header")
     (holder.write_bytes(_VOX) if detached else path.write_bytes(head.encode() + _VOX))
     np.testing.assert_array_equal(read_scan(str(path)).data.ravel(), np.arange(24))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 2. the traversed TF key refused, named by the column the TF reports, not by its message's words
+
+_PTS = "0 0 0 0 0; 0.5 0.8 0.4 0.3 0.2; 1 1 1 1 0.9"
+
+
+@pytest.mark.parametrize(("column", "bad", "reason"), [
+    (0, float("nan"), "finite"), (0, 2.0, "increasing"), (2, 1.5, "range"), (3, float("inf"), "finite"),
+    (4, -0.25, "range"), (4, float("nan"), "finite")])
+def test_a_refused_control_point_says_its_row_column_and_reason(column, bad, reason):
+    """A linear TF whose second point (row 1) holds ``bad`` in ``column`` (0 the value, 1-3 r g b, 4 alpha):
+    LinearTF's refusal carries where it is, row 1, that column, and why ('finite', 'increasing': 2 is not
+    below the third point's 1, 'range': outside [0, 1]), besides its words. Before: a plain OptionError, its
+    words the only record of which entry was refused."""
+    from rcq.optics import transfer
+
+    pts = np.array([[0, 0, 0, 0, 0], [0.5, 0.8, 0.4, 0.3, 0.2], [1, 1, 1, 1, 0.9]], np.float64)
+    pts[1, column] = bad
+    with pytest.raises(transfer.PointError) as exc:
+        transfer.LinearTF(pts)
+    e = exc.value
+    assert (e.row, e.column, e.reason) == ((2 if reason == "increasing" else 1), column, reason), str(e)
+
+
+@pytest.mark.parametrize(("key", "column", "reason", "tail"), [
+    ("tf_points_color", 2, "range", "dr.clip(opt[key], 0, 1)"),
+    ("tf_points_alpha", 4, "finite", "check dr.grad before opt.step()"),
+    ("tf_points_value", 0, "increasing", "become equal)"),
+])
+def test_a_traversed_tf_entry_refused_in_other_words_still_names_its_key(monkeypatch, key, column, reason, tail):
+    """``params['integrator.tf_points_color'] = ...; params.update()`` with an entry LinearTF refuses: the error
+    names the key assigned (review91). Before, that key was found by matching the TF's words (": alpha must",
+    ": r must", "its value must be finite", "must lie in [0, 1]"): a TF that says it otherwise (here
+    "transfer function: point 2 refused", as a rewording would) fell through to the bare message, no key
+    named. Now it is found by the column and reason the refusal carries, whatever its words."""
+    from rcq.optics import transfer
+    from rcq.options import RaycastOptions
+
+    opts = RaycastOptions(tf="linear", tf_points=_PTS)
+    real = transfer.LinearTF
+
+    def reworded(points):
+        if np.array_equal(np.asarray(points), opts.tf.points):
+            return real(points)
+        raise transfer.PointError("transfer function: point 2 refused", row=1, column=column, reason=reason)
+
+    monkeypatch.setattr(transfer, "LinearTF", reworded)
+    new = opts.traversable()[key].copy()
+    new[1] = new[1] * 0.5 if key != "tf_points_value" else 0.25
+    with pytest.raises(OptionError) as exc:
+        opts.with_traversed({key: new})
+    said = str(exc.value)
+    assert said.startswith(f"transfer function: point 2 refused, assigned through 'integrator.{key}'"), said
+    assert said.endswith(tail), said

@@ -105,6 +105,19 @@ def _count_at_most(v, X, K: int):
 _F32_MAX, _F32_TINY = float(np.finfo(np.float32).max), float(np.finfo(np.float32).tiny)
 
 
+class PointError(OptionError):
+    """A linear TF's control point that :class:`LinearTF` refuses, with where it is: ``row`` (from 0), ``column``
+    of the point's row (0 its value, 1 to 3 its r, g, b, 4 its alpha) and ``reason``: ``'finite'``,
+    ``'increasing'`` (its value not above the point before's) or ``'range'`` (a colour or opacity outside [0, 1]).
+    A caller that assigned some columns (``mi.traverse``'s ``tf_points_*`` keys) names its key by these, not by
+    the message's words."""
+
+    def __init__(self, message: str, *, row: int | None = None, column: int | None = None,
+                 reason: str | None = None):
+        super().__init__(message)
+        self.row, self.column, self.reason = row, column, reason
+
+
 def _check_float32_segments(pts: np.ndarray) -> None:
     """OptionError where the kernel's float32 cannot evaluate a segment: values further apart than
     float32's range (``v - x_k`` overflows: NaN), or a colour or opacity slope below its smallest normal
@@ -207,27 +220,30 @@ class LinearTF:
         bad = np.flatnonzero(~np.isfinite(pts[:, 0]))
         if bad.size:  # the row named, as the colour and opacity checks below name theirs
             i = int(bad[0])
-            raise OptionError(f"transfer function: control point {i + 1}: its value must be finite "
-                              f"(got {pts[i, 0]:g}); control-point values must be finite")
+            raise PointError(f"transfer function: control point {i + 1}: its value must be finite "
+                             f"(got {pts[i, 0]:g}); control-point values must be finite", row=i, column=0,
+                             reason="finite")
         down = np.flatnonzero(np.diff(pts[:, 0]) <= 0)
         if down.size:
             k = int(down[0])
-            raise OptionError(
+            raise PointError(
                 f"transfer function: control point {k + 2} (value {pts[k + 1, 0]:g}) is not above control point "
                 f"{k + 1} (value {pts[k, 0]:g}): control-point values must be strictly increasing "
-                f"(got {pts[:, 0].tolist()})"
+                f"(got {pts[:, 0].tolist()})", row=k + 1, column=0, reason="increasing"
             )
         _check_float32_segments(pts)
         for i, row in enumerate(pts):
             for j, name in enumerate(("r", "g", "b", "alpha"), 1):
                 x = row[j]
                 if not (math.isfinite(x) and 0.0 <= x <= 1.0):
-                    what = "be finite" if not math.isfinite(x) else "lie in [0, 1]"
+                    finite = math.isfinite(x)
+                    what = "lie in [0, 1]" if finite else "be finite"
                     shown = f"{x:g}"
-                    if math.isfinite(x) and 0.0 <= float(shown) <= 1.0:  # an optimiser's 1.0000033 showed as 1
+                    if finite and 0.0 <= float(shown) <= 1.0:  # an optimiser's 1.0000033 showed as 1
                         shown = repr(float(x))
-                    raise OptionError(f"transfer function: control point {i + 1} (value {row[0]:g}): "
-                                      f"{name} must {what} (got {shown})")
+                    raise PointError(f"transfer function: control point {i + 1} (value {row[0]:g}): "
+                                     f"{name} must {what} (got {shown})", row=i, column=j,
+                                     reason="range" if finite else "finite")
         pts.setflags(write=False)
         object.__setattr__(self, "points", pts)
 
