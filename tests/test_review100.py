@@ -105,3 +105,50 @@ def test_a_traversed_tf_entry_refused_in_other_words_still_names_its_key(monkeyp
     said = str(exc.value)
     assert said.startswith(f"transfer function: point 2 refused, assigned through 'integrator.{key}'"), said
     assert said.endswith(tail), said
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 3. --media-only's list of included files that keep shapes: the right file, for the right reason
+
+
+def _xml(path, body, version="3.0.0"):
+    path.write_text(f'<scene version="{version}">\n{body}\n</scene>\n', encoding="utf-8")
+
+
+def test_media_only_names_no_shape_free_include_and_the_right_file_of_another_version(tmp_path):
+    """``rcq compare scene.xml --media-only`` lists the included files whose shapes rcq leaves in
+    (``media_only_includes``). A scene a.xml (a sphere of its own) includes b.xml, which holds no shape and
+    includes c.xml (a BSDF, no shape); and parts/p.xml (no shape) includes old.xml, ``<scene version="2.0.0">``
+    with a rectangle. Before: ``['b.xml' (included within itself), 'parts/p.xml' (included within itself)]``:
+    b.xml reaches no shape and includes nothing of itself; p.xml was named for old.xml's shapes, with the wrong
+    reason. Now: ``['old.xml' (in 'parts/p.xml': <scene version="2.0.0">, the scene's is 3.0.0)]`` alone."""
+    from rcq.io.scene import media_only_includes
+
+    (tmp_path / "parts").mkdir()
+    _xml(tmp_path / "a.xml", '<include filename="b.xml"/>\n<include filename="parts/p.xml"/>\n<shape type="sphere"/>')
+    _xml(tmp_path / "b.xml", '<include filename="c.xml"/>')
+    _xml(tmp_path / "c.xml", '<bsdf type="diffuse" id="grey"/>')
+    _xml(tmp_path / "parts" / "p.xml", '<include filename="old.xml"/>')
+    _xml(tmp_path / "parts" / "old.xml", '<shape type="rectangle"/>', version="2.0.0")
+    assert media_only_includes(str(tmp_path / "a.xml")) == [
+        "'old.xml' (in 'parts/p.xml': <scene version=\"2.0.0\">, the scene's is 3.0.0)"]
+    _xml(tmp_path / "parts" / "old.xml", '<bsdf type="diffuse"/>', version="2.0.0")  # no shape there: none named
+    assert media_only_includes(str(tmp_path / "a.xml")) == []
+
+
+def test_media_only_names_a_file_included_within_itself(tmp_path):
+    """A genuine self-include: self.xml (a sphere) includes self.xml, as the scene or included by top.xml; and
+    loop.xml (a disk) includes back.xml, which includes loop.xml again. Each is named "included within itself"
+    (before too, where it was the scene; now with the file it is in where that is not the scene); a shape-free
+    file including itself, nothing.xml, reaches no shape and is not named."""
+    from rcq.io.scene import media_only_includes
+
+    _xml(tmp_path / "self.xml", '<shape type="sphere"/>\n<include filename="self.xml"/>')
+    _xml(tmp_path / "top.xml", '<include filename="self.xml"/>')
+    _xml(tmp_path / "loop.xml", '<shape type="disk"/>\n<include filename="back.xml"/>')
+    _xml(tmp_path / "back.xml", '<include filename="loop.xml"/>')
+    _xml(tmp_path / "nothing.xml", '<include filename="nothing.xml"/>')
+    assert media_only_includes(str(tmp_path / "self.xml")) == ["'self.xml' (included within itself)"]
+    assert media_only_includes(str(tmp_path / "top.xml")) == ["'self.xml' (in 'self.xml': included within itself)"]
+    assert media_only_includes(str(tmp_path / "loop.xml")) == ["'loop.xml' (in 'back.xml': included within itself)"]
+    assert media_only_includes(str(tmp_path / "nothing.xml")) == []

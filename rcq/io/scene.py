@@ -478,6 +478,18 @@ def _has_shape(root) -> bool:
     return any(el.tag == "shape" for el in root.iter())
 
 
+def _include_file(el, values: dict, folder: str) -> str | None:
+    """The file an ``<include>`` names, its ``$name``s filled from ``values``, a relative one in ``folder`` (that of
+    the file the include is in); None where it names none."""
+    import re
+
+    name = el.get("filename")
+    if not name:
+        return None
+    name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
+    return name if os.path.isabs(name) else os.path.join(folder, name)
+
+
 def _inlined(path: str, root, defines: dict | None, holds, every: bool, _seen=None):
     """The scene's XML tree (``root``, else parsed from ``path``) with the ``<include>``s of files that ``holds``
     (a test of a parsed file, its own includes inlined) replaced by their contents, as :func:`_sensor_inlined`
@@ -499,11 +511,8 @@ def _inlined(path: str, root, defines: dict | None, holds, every: bool, _seen=No
         return re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), name)
 
     for el in list(root):
-        if el.tag != "include" or not el.get("filename"):
-            continue
-        name = fill(el.get("filename"))
-        full = name if os.path.isabs(name) else os.path.join(folder, name)
-        if not os.path.isfile(full) or os.path.abspath(full) in seen:
+        full = _include_file(el, values, folder) if el.tag == "include" else None
+        if full is None or not os.path.isfile(full) or os.path.abspath(full) in seen:
             continue
         # every=True: the files above this one alone (a file included twice, not within itself, is inlined twice)
         inner_seen = seen | {os.path.abspath(full)} if every else seen
@@ -623,31 +632,46 @@ def _media_only(text: str, path: str | None = None, defines: dict | None = None)
 
 
 def media_only_includes(path: str, defines: dict | None = None) -> list[str]:
-    """The ``<include>``s that :func:`_media_only` leaves as they are though their files hold shapes, each as
-    ``'NAME' (why)``: a file of another scene version than the scene's (Mitsuba reads its names by its own
-    version: not inlined), or one included within itself."""
-    import re
-    import xml.etree.ElementTree as ET
+    """The ``<include>``s that :func:`_media_only` leaves as they are though shapes are reached through them, each
+    as ``'NAME' (why)``: a file of another scene version than the scene's (Mitsuba reads its names by its own
+    version: not inlined), or one included within itself (a file above it, which Mitsuba refuses). A file of the
+    scene's version is looked into (it is inlined where it holds shapes): one it includes is named ``'NAME' (in
+    'FILE': why)``, FILE as seen from the scene's folder. A file that reaches no shape is not named (before, one
+    that included another was said to be "included within itself")."""
+    top = os.path.dirname(os.path.abspath(path))
+    scene = _root(path)
+    version = scene.get("version")
 
-    root = _inlined(path, ET.fromstring(_xml_text(path)), defines, _has_shape, every=True)
-    values = {d.get("name"): d.get("value") for d in root.iter("default")}
-    values.update({k: str(v) for k, v in (defines or {}).items()})
-    folder = os.path.dirname(os.path.abspath(path))
-    out = []
-    for el in root.iter("include"):
-        name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), el.get("filename") or "")
-        full = name if os.path.isabs(name) else os.path.join(folder, name)
-        try:
-            inner = _root(full)
-        except SceneError:
-            continue
-        if not _has_shape(inner) and not any(c.tag == "include" for c in inner.iter()):
-            continue
-        version = inner.get("version")
-        why = (f"<scene version=\"{version}\">, the scene's is {root.get('version')}"
-               if version != root.get("version") else "included within itself")
-        out.append(f"{el.get('filename')!r} ({why})")
-    return out
+    def walk(file: str, root, chain: frozenset, values: dict) -> tuple[bool, list[str]]:
+        """Whether ``root`` (the tree of ``file``, included below the files ``chain``) holds a shape or reaches one
+        through its includes, and the includes below it to name."""
+        values = {**{d.get("name"): d.get("value") for d in root.iter("default")}, **values}
+        where = "" if file == path else f"in {os.path.relpath(file, top)!r}: "
+        reached, named = _has_shape(root), []
+        for el in root.iter("include"):
+            full = _include_file(el, values, os.path.dirname(os.path.abspath(file)))
+            try:
+                inner = _root(full) if full is not None else None
+            except SceneError:
+                continue  # Mitsuba says what is wrong with it when it loads the scene
+            if inner is None:
+                continue
+            key = os.path.abspath(full)
+            if key in chain:  # its shapes are counted where the file is met first
+                if _has_shape(inner):
+                    named.append(f"{el.get('filename')!r} ({where}included within itself)")
+                continue
+            shapes, below = walk(full, inner, chain | {key}, values)
+            if inner.get("version") == version:  # inlined where it holds shapes: what it leaves is below it
+                reached, named = reached or shapes, named + below
+            elif shapes:
+                reached = True
+                named.append(f"{el.get('filename')!r} ({where}<scene version=\"{inner.get('version')}\">, the "
+                             f"scene's is {version})")
+        return reached, named
+
+    out = walk(path, scene, frozenset({os.path.abspath(path)}), {k: str(v) for k, v in (defines or {}).items()})[1]
+    return list(dict.fromkeys(out))  # a file included twice: named once
 
 
 def _independent_samplers(text: str) -> str:
