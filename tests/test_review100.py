@@ -152,3 +152,30 @@ def test_media_only_names_a_file_included_within_itself(tmp_path):
     assert media_only_includes(str(tmp_path / "top.xml")) == ["'self.xml' (in 'self.xml': included within itself)"]
     assert media_only_includes(str(tmp_path / "loop.xml")) == ["'loop.xml' (in 'back.xml': included within itself)"]
     assert media_only_includes(str(tmp_path / "nothing.xml")) == []
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 4. the one slab test of compare's floors (box_chords, point_phase_bound)
+
+
+def test_slab_chords_at_faces_corners_and_parallel_rays():
+    """``slab_chords``, which box_chords (the null-collision counts) and point_phase_bound (the phase floor) now
+    share, on the box [-1, 1] x [0, 2] x [0, 4], rays of unit d, hard cases worked by hand: along +x from x = -3
+    (y 1, z 2): enters at t 2, leaves at 4; starting inside at the centre along +z: 0 (clipped) to 2; lying in
+    the face y = 0 along +x from x = -2: in the y slab for every t (its end included), so 1 to 3; in the plane
+    y = 2.5 (outside) along +x: no t (t0 = inf, t1 = -inf); through the corner (-1, 0, 0) along (1, 1, 1)/sqrt 3 from
+    (-2, -1, -1): enters at sqrt 3 (all three slabs at once) and leaves where x = 1, at 3 sqrt 3; pointing away,
+    from x = 3 along +x: t1 = -2 < t0 = 0. One box per ray (the floor's box widened by each ray's spread) gives
+    the same as the box for all."""
+    from rcq.analysis.collisions import slab_chords
+
+    s3 = np.sqrt(3.0)
+    o = np.array([[-3, 1, 2], [0, 1, 2], [-2, 0, 1], [-2, 2.5, 1], [-2, -1, -1], [3, 1, 2]], np.float64)
+    d = np.array([[1, 0, 0], [0, 0, 1], [1, 0, 0], [1, 0, 0], [1 / s3, 1 / s3, 1 / s3], [1, 0, 0]], np.float64)
+    lo, hi = np.array([-1.0, 0, 0]), np.array([1.0, 2, 4])
+    t0, t1 = slab_chords(o, d, lo, hi)
+    np.testing.assert_allclose(t0, [2, 0, 1, np.inf, s3, 0], rtol=1e-15)
+    np.testing.assert_allclose(t1[[0, 1, 2, 4, 5]], [4, 2, 3, 3 * s3, -2], rtol=1e-15)
+    assert t1[3] == -np.inf and list(t1 >= t0) == [True, True, True, False, True, False]
+    w0, w1 = slab_chords(o, d, np.broadcast_to(lo, o.shape), np.broadcast_to(hi, o.shape))
+    assert np.array_equal(w0, t0) and np.array_equal(w1, t1)

@@ -42,17 +42,23 @@ def majorant(grid) -> float:
     return float(np.max(np.asarray(m.get_majorant(dr.zeros(mi.MediumInteraction3f)))))
 
 
+def slab_chords(o: np.ndarray, d: np.ndarray, lo, hi):
+    """``(t0, t1)``: where the rays ``o + t d`` (..., 3) enter and leave the axis-aligned box [lo, hi] (``lo``,
+    ``hi`` broadcast against ``o``: one box, or one a ray); t0 >= 0, t1 < t0 where they miss it. A ray parallel
+    to a slab is in it for every t where it starts in it (its ends included), for none elsewhere."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = (lo - o) / d, (hi - o) / d
+    flat, inside = d == 0, (o >= lo) & (o <= hi)
+    t_lo = np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(a, b))
+    t_hi = np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(a, b))
+    return np.maximum(t_lo.max(axis=-1), 0.0), t_hi.min(axis=-1)
+
+
 def box_chords(grid, o: np.ndarray, d: np.ndarray):
     """``(t0, t1)``: where the rays ``o + t d`` (N, 3; ``d`` unit) enter and leave the grid's box (t0 >= 0;
-    t1 <= t0 where they miss it)."""
+    t1 <= t0 where they miss it): :func:`slab_chords` in the grid's unit-cube frame (t is the same there)."""
     M = np.asarray(grid.to_local, dtype=np.float64)
-    ol = o @ M[:3, :3].T + M[:3, 3]
-    dl = d @ M[:3, :3].T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a, b = (0.0 - ol) / dl, (1.0 - ol) / dl
-    lo = np.where(dl == 0, np.where((ol >= 0) & (ol <= 1), -np.inf, np.inf), np.minimum(a, b))
-    hi = np.where(dl == 0, np.where((ol >= 0) & (ol <= 1), np.inf, -np.inf), np.maximum(a, b))
-    return np.maximum(lo.max(axis=1), 0.0), hi.min(axis=1)
+    return slab_chords(o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T, 0.0, 1.0)
 
 
 def null_collisions_along(grid, o: np.ndarray, d: np.ndarray, steps: int | None = None) -> np.ndarray:

@@ -58,6 +58,7 @@ import numpy as np
 
 from rcq.analysis.batches import render_batches
 from rcq.analysis.collisions import RATES_SAID as _RATES_SAID
+from rcq.analysis.collisions import slab_chords
 from rcq.analysis.collisions import time_range as _time_range
 from rcq.analysis.offsets import describe as describe_offsets
 from rcq.analysis.offsets import offset_check
@@ -221,13 +222,7 @@ def point_phase_bound(o, d, do, dd, pos, lo, hi, g: float, r) -> np.ndarray:
     t_far = np.linalg.norm(o[..., None, :] - corners, axis=-1).max(axis=-1)  # |d| = 1: no vertex beyond it
     spread = do + t_far * dd
     lo2, hi2 = lo - spread[..., None], hi + spread[..., None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ta, tb = (lo2 - o) / d, (hi2 - o) / d
-    parallel = d == 0.0  # inside the slab: any t; outside: none
-    inside = (o >= lo2) & (o <= hi2)
-    t_lo = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb))
-    t_hi = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb))
-    t0, t1 = np.maximum(t_lo.max(axis=-1), 0.0), t_hi.min(axis=-1)
+    t0, t1 = slab_chords(o, d, lo2, hi2)
     hit = t1 >= t0
     t = np.where(hit, t0 if g > 0 else t1, 0.0)
     v = o + t[..., None] * d - pos
