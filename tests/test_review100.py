@@ -179,3 +179,31 @@ def test_slab_chords_at_faces_corners_and_parallel_rays():
     assert t1[3] == -np.inf and list(t1 >= t0) == [True, True, True, False, True, False]
     w0, w1 = slab_chords(o, d, np.broadcast_to(lo, o.shape), np.broadcast_to(hi, o.shape))
     assert np.array_equal(w0, t0) and np.array_equal(w1, t1)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# 5. the sqrt encoding's root in float64, as documented (and as store_ref takes it)
+
+
+@pytest.mark.parametrize(("alpha", "code"), [(0.01, 25), (0.49, 179), (0.81, 230)])
+def test_sqrt_storage_of_an_opacity_at_a_code_tie_rounds_its_float32_value(alpha, code):
+    """A user stores the pre-classified grid in 8 bits with ``alpha_encoding='sqrt'`` (``storage_bits=8``), their
+    TF giving opacities 0.01, 0.49 or 0.81, whose roots 0.1, 0.7, 0.9 times 255 are the ties 25.5, 178.5, 229.5.
+    The kernel sees float32 opacities, 0.0099999998 (below 0.01), 0.4900000095 and 0.8100000024 (above): their
+    roots times 255 are 25.4999997, 178.5000017, 229.5000003, so codes 25, 179, 230, stored as (code/255)^2
+    rounded once to float32 (store_ref, the float64 twin, says the same). Before, the root was taken in float32
+    (0.1 rounded up to 0.10000000149: 25.50000038, 0.7 down to 0.69999999: 178.49999696, 229.49999392): codes
+    26, 178, 229, each one code off, e.g. 0.0104 stored for 0.01 where 0.00961 is the nearest code's."""
+    import mitsuba as mi
+
+    from rcq.volume.classify import _store, store_ref
+
+    a32 = np.float32(alpha)
+    y = np.sqrt(np.float64(a32)) * 255  # the code position of the float32 opacity's root
+    assert np.floor(y + 0.5) == code and abs(y - np.floor(y) - 0.5) < 1e-5  # within float32 rounding of a tie
+    c = mi.Color3f(mi.Float(0.25), mi.Float(0.5), mi.Float(1.0))
+    _, stored = _store(c, mi.Float(float(a32)), 8, "sqrt")
+    got = np.array(stored)
+    assert got.dtype == np.float32 and got[0] == np.float32((code / 255) ** 2), (got, code)
+    _, ref = store_ref(np.zeros(3), np.array([alpha]), 8, "sqrt")
+    assert np.float32(ref[0]) == got[0]

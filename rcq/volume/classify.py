@@ -134,7 +134,13 @@ def _store(color, alpha, bits: int, encoding: str):
     fixed-point colour buffer's headroom does (``rcq.renderer.colour_bound``):
     clipped at 1 per channel, an orange lit by irradiance 3 turned grey. The
     codes are formed in float64 (x (2^M - 1) exact for a float32 x), so they
-    stay exact for colours past 2^(24 - M).
+    stay exact for colours past 2^(24 - M); so are the opacity's square root
+    and the square of its code's value, each channel rounded to float32 once,
+    at the end, as :func:`store_ref` has them. (Before, the root and the
+    square were taken in float32: a root within half a float32 ulp of a code
+    boundary took the code on the other side, e.g. an opacity of 0.01, float32
+    0.0099999998, at 8 bits: root code 26, stored (26/255)^2 = 0.01040, where
+    its root times 255 is 25.4999997, code 25, (25/255)^2 = 0.00961.)
     """
     F = dr.float64_array_t(mi.Float)
     levels = float(2**bits - 1)
@@ -142,10 +148,10 @@ def _store(color, alpha, bits: int, encoding: str):
     def q(v, top):
         y = dr.clip(F(v), 0.0, top) * levels
         k = dr.floor(y)
-        return mi.Float(dr.select(y - k >= 0.5, k + 1.0, k) / levels)
+        return dr.select(y - k >= 0.5, k + 1.0, k) / levels
 
-    color = mi.Color3f(*(q(color[j], dr.inf) for j in range(3)))
-    alpha = dr.square(q(dr.sqrt(alpha), 1.0)) if encoding == "sqrt" else q(alpha, 1.0)
+    color = mi.Color3f(*(mi.Float(q(color[j], dr.inf)) for j in range(3)))
+    alpha = mi.Float(dr.square(q(dr.sqrt(F(alpha)), 1.0)) if encoding == "sqrt" else q(alpha, 1.0))
     return color, alpha
 
 

@@ -66,7 +66,8 @@ def test_storage_quantization_matches_twin(rng):
         # float32 c_k and s_k (|s_k (v - x_k)| <= 1 here) differs from the twin's float32 one by at most four
         # half-ulps of a value <= 1 (c_k, s_k, the fma, the twin's own rounding): E = 2^-23, i.e. a code
         # position within levels E of the boundary k + 1/2. The sqrt encoding codes sqrt(alpha), taken in
-        # float32 (half an ulp of it, 2^-24 sqrt(alpha)), a's error E halved over sqrt(alpha) to first order.
+        # float64 (half an ulp of it, 2^-53 sqrt(alpha); float32's 2^-24 before review100), a's error E halved
+        # over sqrt(alpha) to first order.
         # (Before: a mismatch in fewer than 0.1 % of the voxels; but fog.xml's grid holds two values, 1 and
         # 200, so one value's code at a boundary changes 1/32 or 31/32 of the voxels: seed 2933741072, 16 bits
         # sqrt, alpha at v = 200 at code position 7328.49994 (7328.50005 after the float32 sqrt), 3.1 % of
@@ -78,7 +79,7 @@ def test_storage_quantization_matches_twin(rng):
             got[..., 3], ref[..., 3] = np.sqrt(got[..., 3]), np.sqrt(ref[..., 3])
             root = np.sqrt(x32[..., 3])
             y[..., 3] = root * levels
-            delta[..., 3] = levels * (2.0**-24 * root + E / (2 * np.maximum(root, 1e-30)))
+            delta[..., 3] = levels * (2.0**-53 * root + E / (2 * np.maximum(root, 1e-30)))
         codes = np.abs(got - ref)
         assert codes.max() <= 1.0 / levels + 1e-7
         off = codes > 1e-7
