@@ -162,7 +162,11 @@ def sampled_null_collisions(scene, grids, mask: np.ndarray, thresholds=(), rays:
     pop_a, pop_b = np.flatnonzero(inside), np.flatnonzero(box & ~inside)
     if pop_a.size + pop_b.size > rays:
         rng = np.random.default_rng(seed)
-        n_a = min(pop_a.size, max(1 if pop_a.size else 0, round(rays * pop_a.size / (pop_a.size + pop_b.size))))
+        # the mean it decides by is over mask's pixels alone: they get half the rays at least, every one where
+        # they are fewer (review101: in proportion, a medium of 4 pixels in a box of 16,384 got 1 ray of 4096,
+        # whose count, one of the 4 pixels' 1478 and 0, was taken as their mean with a standard error of 0, and
+        # refused a scene whose every pixel's mean is 739); the box's other pixels the rest (the film's sum)
+        n_a = min(pop_a.size, max(rays // 2, round(rays * pop_a.size / (pop_a.size + pop_b.size))))
         n_b = min(pop_b.size, rays - n_a)
         pick_a, w_a = _one_a_stratum(pop_a, n_a, rng)
         pick_b, w_b = _one_a_stratum(pop_b, n_b, rng)
@@ -172,6 +176,8 @@ def sampled_null_collisions(scene, grids, mask: np.ndarray, thresholds=(), rays:
             n += null_collisions_along(g, o[pick], d[pick])
         n[_camera_ray_stopped(scene, 0, pick, W, H)] = 0.0
         mean, se = _stratified_mean(n[:n_a], w_a)
+        if n_a == pop_a.size:  # every pixel of the mask followed: its mean is every pixel's
+            mean, se = float(n[:n_a].mean()) if n_a else 0.0, 0.0
         mean_b, _ = _stratified_mean(n[n_a:], w_b)
         clear = all(abs(mean - t) > SAMPLE_Z * se + SAMPLE_MARGIN * t for t in thresholds)
         if clear:
