@@ -14,6 +14,7 @@ import dataclasses
 import functools
 import sys
 import threading
+import types
 import warnings
 import weakref
 
@@ -164,20 +165,23 @@ def _render_op_calling(frame, method: str):
     return None
 
 
-def _refuse_other_shape(image, grad_in, through_render: bool) -> None:
+def _refuse_other_shape(image, grad_in, through_render: bool, forward: bool = False) -> None:
     """OptionError where ``grad_in`` is not of the shape of the image the film renders now (review80: the film's
     size changed through ``params.update()`` between ``mi.render(scene, params)`` and ``dr.backward``, Dr.Jit's
-    "attempted to store a gradient of size 240 into AD variable a15, which has size 180")."""
+    "attempted to store a gradient of size 240 into AD variable a15, which has size 180"). ``forward``: the
+    forward-mode derivative's (``dr.forward_to``; ``grad_in`` then the rendered image's shape, review101)."""
     have, want = tuple(image.shape), tuple(getattr(grad_in, "shape", ()))
     if have == want:
         return
     text = lambda shape: " x ".join(map(str, shape))  # noqa: E731
     if through_render:
+        what = "derivative" if forward else "gradient"
+        call = "dr.forward_to" if forward else "dr.backward"
         raise OptionError(
-            f"raycast: the image's gradient is {text(want)} (height x width x channels: the image mi.render "
+            f"raycast: the image's {what} is {text(want)} (height x width x channels: the image mi.render "
             f"rendered) but the film now renders {text(have)}: the film changed (sensor.film.size, crop_size or "
             "crop_offset through params.update(), or its AOVs) after mi.render; render again after changing the "
-            "film (img = mi.render(scene, params)) and call dr.backward on that image")
+            f"film (img = mi.render(scene, params)) and call {call} on that image")
     raise OptionError(f"raycast: render_backward's grad_in is {text(want)} but the film renders {text(have)} "
                       "(height x width x channels): give an adjoint image of the film's shape")
 
@@ -416,8 +420,6 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         self._refuse_underived(scene, params)
         calling = _render_op_calling(sys._getframe(1), "forward")
         changed = _sensor_changes(calling)
-        if changed:
-            _warn_sensor_changed(self, calling, changed, "forward-mode derivative (dr.forward)")
         op, _ = self._calling_render_op(scene, sys._getframe(1), "forward", sensor, params)
         if op is not None:  # mi.render's op: the derivative of the image it rendered, its rays
             seed, spp = op.seed[0], _rays_spp(op)
@@ -443,6 +445,15 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                         plan.loop_mode = "evaluated" if plan.nested_loops else self.forward_loop_mode
                         L, aovs = R.sample(scene, ray, mi.Bool(True), sampler, plan=plan)
                         image = self._splat(film, spp_, pos, ray, L, weight, aovs)
+                        if attempt == 0:
+                            # a film of another size than the image mi.render rendered: refused, as the backward
+                            # pass refuses it (review101: the warning below, then Dr.Jit's "attempted to store a
+                            # gradient of size 768 into AD variable a2, which has size 3072")
+                            shape = getattr(calling, "_rcq_shape", None)
+                            if shape is not None:
+                                _refuse_other_shape(image, types.SimpleNamespace(shape=shape), True, forward=True)
+                            if changed:
+                                _warn_sensor_changed(self, calling, changed, "forward-mode derivative (dr.forward)")
                         dr.forward_to(image)
                 grad = dr.grad(image)  # outside suspend_grad, which reads gradients as zero
                 if not R._piece_checks:
@@ -491,7 +502,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                     for a in aovs:
                         dr.enable_grad(a)
                     image = self._splat(film, spp, pos, ray, L, weight, aovs)
-                    _refuse_other_shape(image, grad_in, op is not None)
+                    _refuse_other_shape(image, grad_in, calling is not None)
                     if changed:  # (after the refusal of another film size, which names the change itself)
                         _warn_sensor_changed(self, calling, changed, "backward pass (dr.backward)")
                     dr.set_grad(image, grad_in)
@@ -636,6 +647,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                     # mi.render's spp (where one is given; render_backward's rays take it from a clone: _rays)
                     op._rcq_final = (self._final_key(scene, op.sensor, op.params, op.sensor.sampler().sample_count()),
                                      self.renderer.options, self._finals[0])
+                if op is not None:  # the image's shape: a forward-mode derivative of another film's is refused
+                    op._rcq_shape = tuple(image.shape)
                 return image
             finally:
                 self._rendering.depth = 0

@@ -79,3 +79,101 @@ def test_a_medium_of_four_pixels_over_a_threshold_is_still_refused():
     assert 1200.0 < ref < 1400.0, ref
     with pytest.raises(OptionError, match="1.3e[+]03 null collisions a path"):
         dense_medium_check(scene, grids, mask, False, lambda s: None)
+
+
+KEY = "box.interior_medium.sigma_t.data"
+
+
+def _cube(primal_rays: bool = True):
+    """Absorption in a cube (its grid's box) under a constant sky, a 16x12 camera, 2 samples a pixel;
+    ``primal_rays`` the plugin's attribute (False: Mitsuba's seed_grad rays for the derivative)."""
+    g = np.random.default_rng(5).uniform(0.1, 1.0, (6, 6, 6)).astype(np.float32)
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast"},
+        "box": {"type": "cube", "bsdf": {"type": "null"},
+                "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": 2.0,
+                             "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(g[..., None])}}},
+        "emitter": {"type": "constant"},
+        "sensor": {"type": "perspective", "fov": 45,
+                   "to_world": T().look_at(target=[0, 0, 0], origin=[0.3, 0.2, 4], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 12, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 2}}})
+    scene.integrator().primal_rays = primal_rays
+    return scene
+
+
+def _resize(scene):
+    q = mi.traverse(scene)
+    q["sensor.film.size"] = mi.ScalarVector2u(8, 6)
+    q.update()
+
+
+def _raised(fn):
+    """The RcqError that ``fn`` raised, through Dr.Jit's RuntimeError (its __cause__ chain) where it wraps it."""
+    from rcq.errors import RcqError
+
+    try:
+        fn()
+    except Exception as exc:  # noqa: BLE001
+        e = exc
+        while e is not None and not isinstance(e, RcqError):
+            e = e.__cause__
+        return e if e is not None else exc
+    return None
+
+
+@pytest.mark.parametrize("primal_rays", [True, False])
+def test_a_forward_derivative_after_the_film_was_resized_is_refused_naming_the_change(primal_rays):
+    """``img = mi.render(scene, params)`` (16x12), the film resized to 8x6 through ``params.update()``, then
+    ``dr.forward_to(img)`` (the tutorial's forward mode). Before: review95's warning said the derivative "is
+    taken at the sensor's current state", then Dr.Jit failed with "drjit.accum_grad(): ad_accum_grad():
+    attempted to store a gradient of size 144 into AD variable ..., which has size 576" (the 8x6 derivative into
+    the 16x12 image), naming nothing of the user's. Now an OptionError as the backward pass gives (review80):
+    "the image's derivative is 12 x 16 x 3 ... but the film now renders 6 x 8 x 3 ... call dr.forward_to on
+    that image", and no warning before it; the same with primal_rays=False (Mitsuba's own seed_grad rays)."""
+    import warnings
+
+    from rcq.errors import OptionError
+
+    scene = _cube(primal_rays)
+    params = mi.traverse(scene)
+    import drjit as dr
+
+    dr.enable_grad(params[KEY])
+    params.update()
+    dr.set_grad(params[KEY], 1.0)
+    img = mi.render(scene, params, seed=1)
+    assert tuple(img.shape) == (12, 16, 3)
+    _resize(scene)
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        err = _raised(lambda: dr.forward_to(img))
+    assert isinstance(err, OptionError), repr(err)
+    msg = str(err)
+    assert "the image's derivative is 12 x 16 x 3" in msg and "the film now renders 6 x 8 x 3" in msg, msg
+    assert "dr.forward_to on that image" in msg, msg
+    assert not [w for w in said if "raycast" in str(w.message)], [str(w.message) for w in said]
+
+
+def test_a_backward_pass_after_the_film_was_resized_names_mi_render_with_primal_rays_off():
+    """``primal_rays=False`` (Mitsuba's own seed_grad rays), ``img = mi.render(scene, params)``, the film resized,
+    ``dr.backward(dr.sum(img))``. Before: "render_backward's grad_in is 12 x 16 x 3 but the film renders 6 x 8 x
+    3 (height x width x channels): give an adjoint image of the film's shape", which speaks of an argument the
+    user never gave (the render op's); now review80's words for a render: "the image's gradient is 12 x 16 x 3
+    (... the image mi.render rendered) but the film now renders 6 x 8 x 3: the film changed ...", as with
+    primal_rays on."""
+    import drjit as dr
+
+    from rcq.errors import OptionError
+
+    scene = _cube(False)
+    params = mi.traverse(scene)
+    dr.enable_grad(params[KEY])
+    params.update()
+    img = mi.render(scene, params, seed=1)
+    _resize(scene)
+    err = _raised(lambda: dr.backward(dr.sum(img, axis=None)))
+    assert isinstance(err, OptionError), repr(err)
+    msg = str(err)
+    assert "the image's gradient is 12 x 16 x 3" in msg and "the film now renders 6 x 8 x 3" in msg, msg
+    assert "dr.backward on that image" in msg, msg
