@@ -177,3 +177,51 @@ def test_a_backward_pass_after_the_film_was_resized_names_mi_render_with_primal_
     msg = str(err)
     assert "the image's gradient is 12 x 16 x 3" in msg and "the film now renders 6 x 8 x 3" in msg, msg
     assert "dr.backward on that image" in msg, msg
+
+
+def _camera_in_fog(fog_first: bool):
+    """The camera inside a sphere of fog that its sensor names as its medium (the medium declared once, at the
+    scene's top level, before or after the sensor, and referenced by the sensor and the sphere's interior), a
+    16x12 film."""
+    g = np.random.default_rng(2).uniform(0.1, 1.0, (5, 6, 7)).astype(np.float32)
+    fog = {"type": "heterogeneous", "albedo": 0.0, "scale": 1.0,
+           "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(g[..., None]),
+                       "to_world": T().translate([-1, -1, -1]).scale(2)}}
+    sensor = {"type": "perspective", "fov": 60, "medium": {"type": "ref", "id": "fog"},
+              "to_world": T().look_at(target=[0, 0, 0], origin=[0.1, 0.2, 0.5], up=[0, 1, 0]),
+              "film": {"type": "hdrfilm", "width": 16, "height": 12, "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": 1}}
+    scene = {"type": "scene", "integrator": {"type": "raycast"}}
+    scene.update({"fog": fog, "sensor": sensor} if fog_first else {"sensor": sensor, "fog": fog})
+    scene["ball"] = {"type": "sphere", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}}
+    scene["emitter"] = {"type": "constant"}
+    return mi.load_dict(scene)
+
+
+@pytest.mark.parametrize("fog_first, key", [(True, "fog.sigma_t.data"), (False, "sensor.medium.sigma_t.data")])
+@pytest.mark.parametrize("rendered_before", [False, True], ids=["first render", "after a render (rebound)"])
+def test_a_nan_in_the_grid_names_the_key_mi_traverse_has(rendered_before, fog_first, key):
+    """A fly-through fit: the camera inside the fog (its sensor's medium), ``params = mi.traverse(scene)``, whose
+    only grid key is 'fog.sigma_t.data' (the medium declared before the sensor) or 'sensor.medium.sigma_t.data'
+    (after it: Mitsuba reaches it through the sensor first), a NaN put there (an optimiser's step after a NaN
+    loss) and ``params.update()``, then ``mi.render``. Before (review91's message): "... (where it came through
+    mi.traverse's 'ball.interior_medium.sigma_t.data': ...)", a key that ``params`` does not have (KeyError if
+    looked up). Now the key ``params`` has, on the first render and on the rebound one after a good render."""
+    from rcq.errors import SceneError
+
+    scene = _camera_in_fog(fog_first)
+    params = mi.traverse(scene)
+    keys = [k for k in params.keys() if k.endswith("sigma_t.data")]
+    assert keys == [key], keys
+    if rendered_before:
+        mi.render(scene)
+    d = np.array(params[keys[0]])
+    d[1, 2, 3, 0] = np.nan
+    params[keys[0]] = mi.TensorXf(d)
+    params.update()
+    err = _raised(lambda: mi.render(scene))
+    assert isinstance(err, SceneError), repr(err)
+    msg = str(err)
+    assert "1 NaN/Inf values (first at voxel x,y,z=(3, 2, 1))" in msg, msg
+    assert f"mi.traverse's '{key}'" in msg, msg
+    assert "ball.interior_medium" not in msg, msg

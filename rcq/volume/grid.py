@@ -553,7 +553,7 @@ def find_grid(scene, data_format: str = "float32") -> Grid:
             f"the scene has {len(shapes)} media ({', '.join(repr(s.id()) for s in shapes)}); this reader "
             "takes exactly one (the renderer reads several with find_grids)"
         )
-    return _grid_of(shapes[0], data_format)
+    return _grid_of(shapes[0], data_format, scene)
 
 
 def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None = None) -> list[Grid]:
@@ -579,8 +579,8 @@ def find_grids(scene, data_format: str = "float32", previous: list[Grid] | None 
             continue
         old = [g for g in previous or () if g.medium is not None and g.medium.ptr == ptr and g.shape is not None
                and g.shape.ptr == shape.ptr]
-        grid = _rebound(old[0], data_format) if old else None
-        grids.append(grid if grid is not None else _grid_of(shape, data_format))
+        grid = _rebound(old[0], data_format, scene) if old else None
+        grids.append(grid if grid is not None else _grid_of(shape, data_format, scene))
     return grids
 
 
@@ -593,7 +593,7 @@ def _volume_signature(params, key: str = "sigma_t.data"):
             tuple(np.array(box.max, np.float64)))
 
 
-def _rebound(old: Grid, data_format: str) -> Grid | None:
+def _rebound(old: Grid, data_format: str, scene=None) -> Grid | None:
     """``old`` with its medium's new data, or None where it must be read afresh.
 
     The placement (``to_local``), the filter and wrap mode found by
@@ -616,7 +616,7 @@ def _rebound(old: Grid, data_format: str) -> Grid | None:
         return None
     data = data[..., 0]
     extremes = _extremes(data)
-    _check_finite(data, extremes, _traversal_key(old.shape))  # (new data: a params.update())
+    _check_finite(data, extremes, _LazyKey(old.shape, scene))  # (new data: a params.update())
     _check_float32_range(data, _scale(params), extremes)
     old.lookup = old._rows = None  # free the old storage before the new one is made
     # the medium's constant albedo and phase function read again, as the scale (params.update() of each)
@@ -803,10 +803,37 @@ def _extremes(data: np.ndarray) -> tuple[float, float]:
     return (float(data.min()), float(data.max())) if data.size else (0.0, 0.0)
 
 
-def _traversal_key(shape) -> str:
-    """mi.traverse's key of the grid of the medium inside ``shape``, quoted, where the shape has an id (a load_dict
-    key, an XML id)."""
+def _traversal_key(shape, scene=None) -> str:
+    """mi.traverse's key of the grid of the medium inside ``shape``, quoted: the key ``mi.traverse(scene)`` gives
+    that gridvolume where ``scene`` is given and holds it (review101: a medium that is also the sensor's, or
+    declared at the scene's top level, is traversed first there: 'sensor.medium.sigma_t.data', where
+    '<shape>.interior_medium.sigma_t.data' named a key mi.traverse does not have), else the shape's, where the
+    shape has an id (a load_dict key, an XML id)."""
+    if scene is not None and shape is not None and shape.interior_medium() is not None:
+        try:
+            vol = mi.traverse(shape.interior_medium()).properties["sigma_t.data"][2]
+            for k, (_, _, node, _) in mi.traverse(scene).properties.items():
+                if k.endswith("sigma_t.data") and node is not None and node.ptr == vol.ptr:
+                    return f"'{k}'"
+        except Exception:  # noqa: BLE001 - a name for a message: the shape's, as before
+            pass
     return f"'{shape.id()}.interior_medium.sigma_t.data'" if shape is not None and shape.id() else "'...sigma_t.data'"
+
+
+class _LazyKey:
+    """:func:`_traversal_key`, found where a message first formats it (traversing the scene costs a grid build
+    nothing where its data is good)."""
+
+    def __init__(self, shape, scene):
+        self._args, self._key = (shape, scene), None
+
+    def __str__(self) -> str:
+        if self._key is None:
+            self._key = _traversal_key(*self._args)
+        return self._key
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self), spec)
 
 
 def _check_finite(data: np.ndarray, extremes: tuple | None = None, key: str | None = None) -> None:
@@ -863,7 +890,7 @@ def _check_float32_range(data: np.ndarray, scale: float, extremes: tuple | None 
             f"unit is opaque at any voxel size)")
 
 
-def _grid_of(shape, data_format: str) -> Grid:
+def _grid_of(shape, data_format: str, scene=None) -> Grid:
     """The interior medium of ``shape`` as a grid, checked, stored for its lookup."""
     med = shape.interior_medium()
     params = mi.traverse(med)
@@ -888,7 +915,7 @@ def _grid_of(shape, data_format: str) -> Grid:
         if grey is not None:  # a spectral variant's upsampled 3-channel grid of a grey field: that field
             data, device = grey, None
     # mi.traverse's key of the grid, where the shape has an id (a load_dict key, an XML id)
-    key = _traversal_key(shape)
+    key = _LazyKey(shape, scene)
     if data.ndim != 4:  # a (Z, Y, X) tensor left by params.update() after Mitsuba's own refusal of it
         raise SceneError(f"the 'sigma_t' grid has shape {tuple(data.shape)}: give mi.traverse's {key} a "
                          "(Z, Y, X, 1) tensor (one channel)")
