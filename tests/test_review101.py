@@ -225,3 +225,43 @@ def test_a_nan_in_the_grid_names_the_key_mi_traverse_has(rendered_before, fog_fi
     assert "1 NaN/Inf values (first at voxel x,y,z=(3, 2, 1))" in msg, msg
     assert f"mi.traverse's '{key}'" in msg, msg
     assert "ball.interior_medium" not in msg, msg
+
+
+def _stack_line(tmp_path, capsys, folder_name, names, vol):
+    """The slices of ``vol`` written one a file under ``folder_name`` as ``names``, the folder given to ``rcq
+    render``: (its refusal as one line, the np.save line it gives)."""
+    from rcq import cli
+
+    (tmp_path / folder_name).mkdir()
+    for k in range(vol.shape[2]):
+        np.save(tmp_path / folder_name / names.format(k=k), vol[:, :, k])
+    assert cli.main(["render", str(tmp_path / folder_name), "-o", str(tmp_path / "x.png")]) == 2
+    err = " ".join(capsys.readouterr().err.split())  # (the message as one line, whatever its wrapping)
+    start = err.index("np.save(")
+    return err, err[start:err.index("axis=-1))", start) + len("axis=-1))")]
+
+
+def test_the_line_that_stacks_a_folder_of_slices_stacks_them_in_their_order(tmp_path, capsys, monkeypatch):
+    """A pipeline wrote one 2D .npy per slice, numbered without leading zeros (``slice_0.npy`` ... ``slice_11.npy``),
+    and the user gives the folder: ``rcq render slices -o x.png``; review89's refusal gives the np.save line to
+    stack them, which the user runs as given. Before: the line sorted the names as strings (``sorted(glob.glob(
+    '.../*.npy'))``: slice_0, slice_1, slice_10, slice_11, slice_2, ...) and said "(slice_0.npy ...
+    slice_9.npy)": the volume it made had slices 10 and 11 at depths 2 and 3, every later slice two deeper
+    (10 of 12 slices in the wrong place). Now, where the names' numbers are not in their string order, the line
+    sorts by each name's last number, says so ("glob and re imported") and names slice_0 ... slice_11; the
+    volume the line writes is the slices' bit for bit. Zero-padded names (slice_000 ...) keep review89's line,
+    which stacks them right too."""
+    import glob
+    import re
+
+    vol = np.random.default_rng(4).normal(size=(5, 4, 12)).astype(np.float32)
+    monkeypatch.chdir(tmp_path)
+    err, line = _stack_line(tmp_path, capsys, "slices", "slice_{k}.npy", vol)
+    assert "it holds 12 .npy files (slice_0.npy ... slice_11.npy)" in err, err
+    assert "key=lambda f: int(re.findall(" in line and "(glob and re imported;" in err, err
+    exec(line, {"np": np, "glob": glob, "re": re})  # the line as the user runs it: it writes scan.npy
+    np.testing.assert_array_equal(np.load(tmp_path / "scan.npy"), vol)
+    err, line = _stack_line(tmp_path, capsys, "padded", "slice_{k:03d}.npy", vol)
+    assert "it holds 12 .npy files (slice_000.npy ... slice_011.npy)" in err and "key=" not in line, err
+    exec(line, {"np": np, "glob": glob})
+    np.testing.assert_array_equal(np.load(tmp_path / "scan.npy"), vol)

@@ -1413,11 +1413,22 @@ def _slice_stack(folder: str) -> str:
         slices = [n for n in names if n.lower().endswith(exts)]
         if len(slices) >= 2:
             pattern = os.path.join(folder, "*" + os.path.splitext(slices[0])[1])
+            order, imports = f"sorted(glob.glob({pattern!r}))", "glob"
+            # numbers written without leading zeros (slice_2 ... slice_10): the names' order is not the slices'
+            # (review101: sorted() stacked slice_10 and slice_11 between slice_1 and slice_2), so the line sorts
+            # by each name's last number
+            numbers = [re.findall(r"\d+", n) for n in slices]
+            if all(numbers) and len({int(d[-1]) for d in numbers}) == len(slices):
+                by_number = sorted(slices, key=lambda n: int(re.findall(r"\d+", n)[-1]))
+                if by_number != slices:
+                    slices = by_number
+                    order = f"sorted(glob.glob({pattern!r}), key=lambda f: int(re.findall(r'\\d+', f)[-1]))"
+                    imports = "glob and re"
             return (f"; it holds {len(slices)} {'/'.join(exts)} files ({slices[0]} ... {slices[-1]}), slices one a "
                     "file, which rcq does not read as a volume: stack them in their order into one 3D .npy indexed "
-                    f"[x, y, z], np.save('scan.npy', np.stack([{read} for f in sorted(glob.glob({pattern!r}))], "
-                    "axis=-1)) (each slice indexed [x, y]; an image's rows are y: transpose it), then rcq render "
-                    "scan.npy --spacing X,Y,Z")
+                    f"[x, y, z], np.save('scan.npy', np.stack([{read} for f in {order}], "
+                    f"axis=-1)) ({imports} imported; each slice indexed [x, y]; an image's rows are y: transpose "
+                    "it), then rcq render scan.npy --spacing X,Y,Z")
     return ""
 
 
