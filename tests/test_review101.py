@@ -265,3 +265,28 @@ def test_the_line_that_stacks_a_folder_of_slices_stacks_them_in_their_order(tmp_
     assert "it holds 12 .npy files (slice_000.npy ... slice_011.npy)" in err and "key=" not in line, err
     exec(line, {"np": np, "glob": glob})
     np.testing.assert_array_equal(np.load(tmp_path / "scan.npy"), vol)
+
+
+def test_an_npz_given_as_the_scene_names_its_volume_not_the_first_array(tmp_path, capsys, monkeypatch):
+    """``np.savez('ct.npz', spacing=np.array([0.5, 0.5, 1.0]), labels=<a 2D mask>, ct=<the 3D scan>)`` and
+    ``rcq render ct.npz -o x.png``: review89's refusal says it is an .npz of 3 arrays and gives the np.save line
+    that writes one as .npy. Before: the line took the first array, ``np.load('ct.npz')['spacing']``, whose
+    scan.npy is the 3 spacings (``rcq render scan.npy`` then refuses a 1D array). Now it takes the first 3D one
+    (each array's shape read from its .npy header in the zip, no data loaded): ``['ct']``; the line run as given
+    writes the scan bit for bit. A file of one 2D array keeps the first (nothing 3D to name)."""
+    from rcq import cli
+
+    ct = np.random.default_rng(6).integers(-1000, 2000, (6, 5, 4)).astype(np.int16)
+    monkeypatch.chdir(tmp_path)
+    np.savez("ct.npz", spacing=np.array([0.5, 0.5, 1.0]), labels=np.zeros((6, 5), np.uint8), ct=ct)
+    assert cli.main(["render", "ct.npz", "-o", "x.png"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "it is a NumPy .npz archive of 3 arrays ('spacing', 'labels', 'ct')" in err, err
+    start = err.index("np.save(")
+    line = err[start:err.index("]),", start) + 2]
+    assert line == "np.save('scan.npy', np.load('ct.npz')['ct'])", line
+    exec(line, {"np": np})
+    np.testing.assert_array_equal(np.load("scan.npy"), ct)
+    np.savez("flat.npz", image=np.zeros((6, 5), np.float32))
+    assert cli.main(["render", "flat.npz", "-o", "x.png"]) == 2
+    assert "np.load('flat.npz')['image']" in capsys.readouterr().err

@@ -67,16 +67,27 @@ def not_xml_hint(path: str, misnamed: bool = False) -> str:
     if head.startswith(b"PK\x03\x04"):  # a zip: NumPy's savez (was "not valid XML: not well-formed" alone)
         import zipfile
 
+        shapes = {}
         try:
             with zipfile.ZipFile(path) as z:
                 arrays = [n[:-4] for n in z.namelist() if n.endswith(".npy")]
+                for n in arrays:  # each array's shape from its .npy header alone (review101: the first was named,
+                    try:          # a spacing vector saved before the volume)
+                        with z.open(n + ".npy") as fh:
+                            fmt = np.lib.format
+                            read = fmt.read_array_header_1_0 if fmt.read_magic(fh) == (1, 0) else \
+                                fmt.read_array_header_2_0
+                            shapes[n] = read(fh)[0]
+                    except Exception:  # noqa: BLE001 - a name for a hint: the first array's, as before
+                        pass
         except (OSError, zipfile.BadZipFile):
             arrays = []
         if arrays:
             shown = ", ".join(map(repr, arrays[:5])) + (f" and {len(arrays) - 5} more" if len(arrays) > 5 else "")
+            volume = next((n for n in arrays if len(shapes.get(n, ())) == 3), arrays[0])
             return (f"; it is a NumPy .npz archive of {len(arrays)} array{'s' if len(arrays) > 1 else ''} ({shown}): "
                     f"rcq reads one volume as .npy, indexed [x, y, z]: np.save('scan.npy', "
-                    f"np.load({os.path.basename(path)!r})[{arrays[0]!r}]), then rcq render scan.npy --spacing X,Y,Z")
+                    f"np.load({os.path.basename(path)!r})[{volume!r}]), then rcq render scan.npy --spacing X,Y,Z")
         return "; it is a zip archive: unpack it (a DICOM series: give its folder, or one of its files)"
     return ""
 
