@@ -24,6 +24,7 @@ import numpy as np
 from rcq.errors import OptionError, RcqError
 from rcq.options import RaycastOptions, plugin_table
 from rcq.renderer import VolumeRenderer, refuse_spectral
+from rcq.volume.grid import HeldArray
 
 _DOC = r"""
 Emission-absorption ray casting through a scene's grid volume (rcq).
@@ -270,14 +271,88 @@ def _warn_sensor_changed(integrator, op, changed: list, what: str) -> None:
                "the gradient is taken at the sensor's current state, not of the image rendered (the first "
                "image of a camera moved between two renders gets the second pose's gradient); render each view "
                "with its own sensor object, or call dr.backward on each image before moving its sensor")
+    _warn_once(integrator, op, message)
+
+
+def _numbers(value):
+    """A held key part's numbers (float64), for :func:`_input_changes`; None where it holds none."""
+    if isinstance(value, HeldArray):
+        value = value.array
+    elif isinstance(value, _Held):
+        if value.held is None:
+            return None
+        value = value.held
+    try:
+        return np.asarray(getattr(value, "matrix", value), dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+
+
+def _image_inputs(integrator, scene) -> dict:
+    """What the image ``integrator`` renders now depends on besides its sensor (review107): the volumes and options
+    (:meth:`rcq.renderer.VolumeRenderer.image_inputs`), the environment emitter's traversed values, and the other
+    emitters' where the image takes its lights (shading, single scattering), held (:class:`_Held`)."""
+    R = integrator.renderer
+    out = R.image_inputs(scene)
+    env = scene.environment()
+    lights = R.uses_lights(scene)
+    for i, emitter in enumerate(scene.emitters()):
+        if lights or (env is not None and emitter.ptr == env.ptr):
+            name = emitter.id() or f"emitter {i}"
+            out.update((f"{name}.{k}", v) for k, v in _held_values(mi.traverse(emitter)))
+    return out
+
+
+def _input_changes(integrator, op, scene) -> list:
+    """The names of what render op ``op``'s image depends on (:func:`_image_inputs`, noted at its render as
+    ``_rcq_inputs``) whose values differ now: a parameter, an option or a light changed between ``mi.render``
+    and the image's derivative. A value set again to the same numbers (a new JIT variable) is not a change; a TF
+    changed through its traversed points is named by them, not as ``integrator.tf`` besides. [] where nothing
+    was noted (another Mitsuba's op, a derivative not called by a render op)."""
+    seen = getattr(op, "_rcq_inputs", None)
+    if seen is None or getattr(op, "integrator", None) is not integrator:
+        return []
+    now = _image_inputs(integrator, scene)
+    changed = []
+    for key, then in seen.items():
+        if key not in now or not _same(now[key], then):
+            changed.append(key)
+    changed += [k for k in now if k not in seen]
+    if "integrator.tf" in changed and any(k.startswith("integrator.tf_points_") for k in changed):
+        changed.remove("integrator.tf")
+    return changed
+
+
+def _same(a, b) -> bool:
+    """Two noted values the same: equal (the same JIT variables, the same Python values), or the same numbers."""
+    if not (isinstance(a, np.ndarray) or isinstance(b, np.ndarray)) and a == b:
+        return True
+    x, y = _numbers(a), _numbers(b)
+    return x is not None and y is not None and x.shape == y.shape and np.array_equal(x, y)
+
+
+def _warn_inputs_changed(integrator, op, changed: list, what: str) -> None:
+    """A UserWarning (review107) that the derivative ``what`` of ``op``'s image is taken at the scene's current
+    values, the ``changed`` ones named (as :func:`_warn_sensor_changed` says of a moved sensor)."""
+    keys = ", ".join(map(repr, changed))
+    message = (f"raycast: {keys} changed between mi.render and the {what} of the image it rendered: the gradient "
+               "is taken at the current values (as Mitsuba's integrators take it, marching again), not of the "
+               "image rendered; call dr.backward on each image before changing what it depends on "
+               "(params.update(), set_options), or render it again after the change")
+    _warn_once(integrator, op, message)
+
+
+def _warn_once(integrator, op, message: str) -> None:
+    """``message`` as a UserWarning, once between two renders of ``integrator``, pointed at the caller of
+    ``dr.backward`` / ``dr.forward`` (the frame above the render op's method)."""
     warned = integrator._stale_warned
     if message in warned:
         return
     warned.add(message)
-    frame, level = sys._getframe(1), 2
+    frame, level = sys._getframe(2), 3
     while frame is not None and frame.f_locals.get("self") is not op:
         frame, level = frame.f_back, level + 1
-    warnings.warn(message, UserWarning, stacklevel=level + 1 if frame is not None else 2)
+    warnings.warn(message, UserWarning, stacklevel=level + 1 if frame is not None else 3)
 
 
 class RaycastIntegrator(mi.SamplingIntegrator):
@@ -418,6 +493,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         changed = _sensor_changes(calling)
         if changed:
             _warn_sensor_changed(self, calling, changed, "forward-mode derivative (dr.forward)")
+        changed = _input_changes(self, calling, scene)
+        if changed:
+            _warn_inputs_changed(self, calling, changed, "forward-mode derivative (dr.forward)")
         op, _ = self._calling_render_op(scene, sys._getframe(1), "forward", sensor, params)
         if op is not None:  # mi.render's op: the derivative of the image it rendered, its rays
             seed, spp = op.seed[0], _rays_spp(op)
@@ -468,6 +546,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         with self.renderer.held_grids():  # the media read once in the backward pass (review96)
             calling = _render_op_calling(sys._getframe(1), "backward")
             changed = _sensor_changes(calling)
+            inputs_changed = _input_changes(self, calling, scene)
             # mi.render's op: its own rays (the primal's seed and spp) and the final state its render kept of them
             op, kept = self._calling_render_op(scene, sys._getframe(1), "backward", sensor, params)
             final = None
@@ -494,6 +573,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                     _refuse_other_shape(image, grad_in, op is not None)
                     if changed:  # (after the refusal of another film size, which names the change itself)
                         _warn_sensor_changed(self, calling, changed, "backward pass (dr.backward)")
+                    if inputs_changed:
+                        _warn_inputs_changed(self, calling, inputs_changed, "backward pass (dr.backward)")
                     dr.set_grad(image, grad_in)
                     dr.enqueue(dr.ADMode.Backward, image)
                     dr.traverse(dr.ADMode.Backward)
@@ -596,6 +677,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             # render, not at dr.backward after it
             try:
                 inputs = self.renderer.check_gradients(scene)
+                if op is not None and isinstance(getattr(op, "sensor", None), mi.Sensor):
+                    # what else the image depends on (its volumes, options, lights): its derivative warns where
+                    # they changed before it (review107: _input_changes)
+                    op._rcq_inputs = _image_inputs(self, scene)
                 # a derivative of this image's own rays may follow: sample() counts its calls (several: passes
                 # of samples, other seeds than one wavefront's) and keeps its final state for render_backward
                 replay = bool(inputs) and self._replays_primal(op)

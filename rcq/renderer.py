@@ -1116,6 +1116,49 @@ class VolumeRenderer:
         scattering (directions drawn per sample, :meth:`_with_environment`)."""
         return any(sc is not None and sc.environment for sc in (self.scattering(scene, g) for g in self.grids(scene)))
 
+    def image_inputs(self, scene) -> dict:
+        """What the image the renderer traces now depends on besides its sensor and rays, by the names a user
+        knows (``cube.interior_medium.sigma_t``, ``integrator.tf_points_alpha``...): each volume's sigma_t (its
+        data array held, :class:`HeldArray`, or its value), scale, the albedo and phase ``g`` where they scatter
+        (physical mode), its shape's box; every option, the TF as built (``integrator.tf``: a TF from a file is
+        its contents). A render notes it, its derivative compares (review107: the derivative of an image whose
+        parameters changed after its render is that of another image). The emitters are the plugin's part
+        (:meth:`uses_lights`). Read after :meth:`grids`."""
+        self.grids(scene)
+        _, tensors, constants, boxes = self._grid_key
+        names = [sh.id() or f"volume {i}" for i, sh in enumerate(volume_shapes(scene))]
+        out = {}
+        if len(tensors) != len(names):  # (a medium of more than one sigma_t entry: named together)
+            out["the media's sigma_t"] = tensors
+        for i, name in enumerate(names):
+            medium = f"{name}.interior_medium"
+            if len(tensors) == len(names):
+                out[f"{medium}.sigma_t"] = tensors[i]
+            scale, albedo, albedo_data, g = constants[i]
+            out[f"{medium}.scale"] = scale
+            if albedo is not None or albedo_data is not None:
+                out[f"{medium}.albedo"] = albedo if albedo_data is None else albedo_data
+            if g is not None:
+                out[f"{medium}.phase_function.g"] = g
+            out[f"{name} (its shape's box)"] = boxes[i]
+        opts = self.options
+        traversed = opts.traversable()
+        for o_name, value in opts.values.items():
+            if o_name != "tf" and not o_name.startswith("tf_") and o_name not in traversed:
+                out[f"integrator.{o_name}"] = value
+        out.update({f"integrator.{k}": v for k, v in traversed.items()})
+        out["integrator.tf"] = None if opts.tf is None else json.dumps(opts.tf.to_json(), sort_keys=True,
+                                                                        default=list)
+        return out
+
+    def uses_lights(self, scene) -> bool:
+        """Whether the image takes the scene's delta lights (shading, or single scattering): then their values
+        are among what it depends on (:meth:`image_inputs`). The environment is taken always (seen behind the
+        volume, or scattered)."""
+        if self.options.shading != "none":
+            return True
+        return any(self.scattering(scene, g) is not None for g in self.grids(scene))
+
     def keeps_final(self, scene, inputs: dict | None = None) -> bool:
         """Whether the forward render's final state of its rays (:meth:`sample`'s ``final``) is what
         :meth:`backward`'s primal march of the same rays gives, bit for bit, where a gradient of ``inputs``

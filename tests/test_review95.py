@@ -17,10 +17,12 @@ before moving it); one per message between two renders, so a backward of several
 warns once.
 
 Parameters changed between the render and the backward (``params.update()``: another data, a light, an option)
-do not warn: review71 / review83 keep the gradient at the new parameters as a supported way (the tests of that
-behaviour change the data, scale, TF and lights on purpose), and the render's ``SceneParameters`` commonly hold
-values the image does not depend on (a second sensor, shapes without a medium), which would warn falsely. The
-ordinary loop (render, backward, step, update) changes nothing between a render and its backward: no warning.
+did not warn here: review71 / review83 keep the gradient at the new parameters (the tests of that behaviour change
+the data, scale, TF and lights on purpose), and the render's ``SceneParameters`` commonly hold values the image
+does not depend on (a second sensor, shapes without a medium), which would warn falsely. review107 warns of them
+too, the gradient kept, comparing only what the image depends on (tests/test_review107.py, which also keeps the
+values it does not depend on silent; this file's test that a data change does not warn went). The ordinary
+loop (render, backward, step, update) changes nothing between a render and its backward: no warning.
 """
 
 from __future__ import annotations
@@ -222,22 +224,6 @@ def test_the_film_s_crop_offset_and_the_fov_changed_warn_a_value_set_again_does_
         else:
             with pytest.warns(UserWarning, match=rf"\({key}\) between mi.render and the backward pass"):
                 dr.backward(dr.sum(img * w, axis=None))
-
-
-def test_a_params_change_between_the_render_and_the_backward_does_not_warn(one_thread):
-    """The decision above: the data changed through params.update() between the render and the backward (review71's
-    supported 'gradient at the new state') gives no warning (warnings as errors)."""
-    scene = _scene()
-    params = _params(scene)
-    img = mi.render(scene, params)
-    new = mi.TensorXf(np.asarray(params[DATA]) * 0.7 + 0.1)
-    dr.enable_grad(new)
-    params[DATA] = new
-    params.update()
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        dr.backward(dr.sum(img * _weights(1), axis=None))
-    assert np.abs(_grad(params)).max() > 0
 
 
 def test_two_stale_images_of_one_sensor_warn_once_and_again_after_the_next_render(one_thread):

@@ -1,0 +1,193 @@
+r"""review107: four behaviour items earlier sessions found and left.
+
+1. The derivative of an image whose parameters changed after ``mi.render`` warns. A user renders, changes a TF
+   opacity or the grid's data through ``params.update()``, then calls ``dr.backward`` of the first image::
+
+       img = mi.render(scene, params)
+       params["integrator.tf_points_alpha"] = new_alpha; params.update()
+       dr.backward(loss(img))
+
+   The kept state's key (review71) no longer matches and raycast marches the image again at the *new* values: the
+   gradient of an image never rendered. Mitsuba's own integrators do the same, silently: its render op
+   (``mitsuba/python/util.py``, ``_RenderOp.backward``) calls ``integrator.render_backward(scene, params, ...)`` at
+   the backward, and ``prb``'s ``render_backward`` (``ad/integrators/common.py``, ``RBIntegrator``) runs its
+   primal pass then, at the scene's state then; nothing is compared. The gradient stays as Mitsuba takes it
+   (review71's tests of it pass unchanged), but it now warns, as review95's moved sensor does: the render notes
+   what the image depends on (each volume's sigma_t, scale, albedo and phase g where they scatter, its shape's
+   box; every raycast option and the TF as built; the environment's values, and the lights' where shading or
+   single scattering takes them) and its derivative names what changed. review95 held that such a warning would
+   fire for values the image does not depend on (a second sensor, shapes without a medium): it compares the
+   render's SceneParameters no more, only those, so a value the image does not take changes silently.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from tests.test_review71 import KEYS, SEED, TF, _scene, _weights
+
+DATA = KEYS["data"]
+ALPHA = KEYS["alpha"]
+NEW_ALPHA = [0.1, 0.6, 0.3, 0.8]  # the TF's 4 opacities were 0.05, 0.5, 0.25, 0.9 (review71's PTS)
+
+
+def _ours(records):
+    return [r for r in records if "changed between mi.render and the" in str(r.message)
+            and "raycast: '" in str(r.message) and "its own sensor object" not in str(r.message)]
+
+
+def _attached(scene, keys=(DATA,)):
+    params = mi.traverse(scene)
+    for k in keys:
+        dr.enable_grad(params[k])
+    params.update()
+    return params
+
+
+def _grad(params, key=DATA):
+    g = np.array(dr.grad(params[key]), dtype=np.float64)
+    dr.set_grad(params[key], 0)
+    return g
+
+
+def _set_alpha(params):
+    params[ALPHA] = mi.Float(NEW_ALPHA)
+    params.update()
+
+
+def _set_data(params):
+    new = mi.TensorXf(np.asarray(params[DATA]) * 0.7 + 0.1)
+    dr.enable_grad(new)  # as an optimiser's step leaves it
+    params[DATA] = new
+    params.update()
+
+
+@pytest.mark.parametrize("change,key", [(_set_alpha, ALPHA), (_set_data, "cube.interior_medium.sigma_t")],
+                         ids=["tf opacity", "grid data"])
+def test_a_parameter_changed_before_the_backward_warns_and_keeps_mitsubas_gradient(one_thread, change, key):
+    """The user's steps above on review71's pre-classified TF scene (data gradient, seed 5): the TF's opacities
+    changed to 0.1, 0.6, 0.3, 0.8, or the data to 0.7 x data + 0.1, between the render and ``dr.backward``.
+    Before: no word, and the gradient, render_backward's at the new values (to 1e-6), is 0.094 (opacity) or 0.62
+    (data) of its largest entry off the gradient of the image rendered (measured). Now: the same gradient and one
+    UserWarning naming the changed key and the fix, pointed at the dr.backward line."""
+    scene = _scene({**TF, "order": "pre"})
+    params = _attached(scene)
+    w = _weights()
+    img = mi.render(scene, params, seed=SEED)
+    rendered_scene = _scene({**TF, "order": "pre"})  # the image's own gradient: the values it was rendered at
+    rendered_params = _attached(rendered_scene)
+    rendered_scene.integrator().render_backward(rendered_scene, rendered_params, w, rendered_scene.sensors()[0],
+                                                seed=SEED)
+    rendered = _grad(rendered_params)
+    change(params)
+    with pytest.warns(UserWarning) as records:
+        dr.backward(dr.sum(img * w, axis=None))
+    got = _grad(params)
+    ours = _ours(records)
+    assert len(ours) == 1, [str(r.message) for r in records]
+    text = str(ours[0].message)
+    assert f"'{key}' changed between mi.render and the backward pass (dr.backward)" in text
+    assert "the gradient is taken at the current values" in text and "call dr.backward on each image" in text
+    assert ours[0].filename == __file__
+    scene.integrator().render_backward(scene, params, w, scene.sensors()[0], seed=SEED)
+    at_new = _grad(params)
+    assert np.abs(got - at_new).max() <= 1e-6 * np.abs(at_new).max()
+    assert np.abs(got - rendered).max() > 0.02 * np.abs(rendered).max()  # not the rendered image's gradient
+
+
+def test_forward_mode_of_a_changed_tf_warns(one_thread):
+    """``img = mi.render(scene, params)``, the TF's opacities changed (params.update()), ``dr.forward(params[DATA])``:
+    one warning naming the forward-mode derivative and 'integrator.tf_points_alpha'; without the change none
+    (warnings as errors). (New data assigned is no case here: ``dr.forward`` of the new data array does not reach
+    the image, rendered from the old one: its derivative is 0 and no derivative of raycast's runs.)"""
+    for change in (False, True):
+        scene = _scene({**TF, "order": "pre"})
+        params = _attached(scene)
+        img = mi.render(scene, params, seed=SEED)
+        if change:
+            _set_alpha(params)
+            with pytest.warns(UserWarning, match=r"'integrator.tf_points_alpha' changed between mi.render and "
+                                                 r"the forward-mode derivative"):
+                dr.forward(params[DATA])
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                dr.forward(params[DATA])
+        assert np.abs(np.array(dr.grad(img))).max() > 0
+
+
+def _change_sun(scene):
+    p = mi.traverse(scene)
+    p["sun.irradiance.value"] = mi.Color3f(0.5, 2.0, 1.0)
+    p.update()
+
+
+def test_a_light_the_image_takes_warns_one_it_does_not_take_does_not(one_thread):
+    """The sun's irradiance changed through another ``mi.traverse(scene)`` between the render and the backward:
+    with Phong shading it lights the image (review83: the gradient 0.61 of its largest entry off): the warning
+    names 'sun.irradiance.value'. Unshaded (shading 'none', a TF's emission and absorption only) the sun is not in
+    the image: no warning (warnings as errors)."""
+    scene = _scene({**TF, "shading": "phong"}, light=True)
+    params = _attached(scene)
+    img = mi.render(scene, params, seed=SEED)
+    _change_sun(scene)
+    with pytest.warns(UserWarning, match=r"'sun.irradiance.value' changed between mi.render"):
+        dr.backward(dr.sum(img * _weights(), axis=None))
+
+    scene = _scene(TF, light=True)
+    params = _attached(scene)
+    img = mi.render(scene, params, seed=SEED)
+    _change_sun(scene)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        dr.backward(dr.sum(img * _weights(), axis=None))
+    assert np.abs(_grad(params)).max() > 0
+
+
+def test_what_the_image_does_not_depend_on_or_the_same_numbers_do_not_warn(one_thread):
+    """No false warnings (none of ours recorded), each with a SceneParameters changed between the render and the
+    backward: an unchanged ``params.update()``; the data set again to its very numbers (a new JIT variable); the
+    second sensor's field of view (40 -> 50: another view than the one rendered); the medium's albedo in TF mode
+    (0 -> 0.5: a TF classifies, the albedo scatters in physical mode alone). These passed before the fix too:
+    they guard the warning's reach."""
+    scene = _scene(TF, two_sensors=True)
+    params = _attached(scene)
+    assert "cube.interior_medium.albedo.value.value" in params and "cam2.x_fov" in params
+    for change in ("update", "same numbers", "second sensor", "albedo"):
+        img = mi.render(scene, params, seed=SEED)
+        # (recorded, not errors: the scene's own warning that its scale, 2, has no effect under a TF comes again
+        # where the data is read again)
+        with warnings.catch_warnings(record=True) as records:
+            warnings.simplefilter("always")
+            if change == "same numbers":
+                again = mi.TensorXf(np.asarray(params[DATA]))
+                dr.enable_grad(again)
+                params[DATA] = again
+            elif change == "second sensor":
+                params["cam2.x_fov"] = 50.0
+            elif change == "albedo":
+                params["cube.interior_medium.albedo.value.value"] = 0.5
+            params.update()
+            dr.backward(dr.sum(img * _weights(), axis=None))
+        assert not [str(r.message) for r in records if "between mi.render" in str(r.message)], change
+        assert np.abs(_grad(params)).max() > 0
+
+
+def test_a_tf_option_changed_by_set_options_is_named(one_thread):
+    """``set_options(samples_per_voxel=1.5)`` between the render and the backward (review71's 'set_options'
+    change): the warning names 'integrator.samples_per_voxel' (and no other key)."""
+    scene = _scene(TF)
+    params = _attached(scene)
+    img = mi.render(scene, params, seed=SEED)
+    scene.integrator().set_options(samples_per_voxel=1.5)
+    with pytest.warns(UserWarning) as records:
+        dr.backward(dr.sum(img * _weights(), axis=None))
+    ours = _ours(records)
+    assert len(ours) == 1 and str(ours[0].message).startswith(
+        "raycast: 'integrator.samples_per_voxel' changed between"), [str(r.message) for r in records]
+
