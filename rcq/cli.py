@@ -644,7 +644,10 @@ def cmd_render(args) -> int:
             _warn(f"{integrator_name(integrator)}: " + unnested_interior_message(sh, outer))
         from rcq.march.extent import clip_in_medium, clip_in_medium_message
 
-        cut = clip_in_medium(scene, sensor)  # a camera in a medium, clips that end rays in it: black
+        # a camera in a medium, clips that end rays in it: black; not where the integrator hides the emitters seen
+        # directly (volpath's own hide_emitters): the sky those rays would show is left out either way, as
+        # raycast's check has it (review107)
+        cut = None if getattr(integrator, "hide_emitters", False) else clip_in_medium(scene, sensor)
         if cut is not None:
             _warn(f"{integrator_name(integrator)}: " + clip_in_medium_message(sensor, cut))
     from rcq.analysis.collisions import render_warning

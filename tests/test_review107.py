@@ -29,6 +29,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from rcq import cli
 from tests.test_review71 import KEYS, SEED, TF, _scene, _weights
 
 DATA = KEYS["data"]
@@ -191,3 +192,48 @@ def test_a_tf_option_changed_by_set_options_is_named(one_thread):
     assert len(ours) == 1 and str(ours[0].message).startswith(
         "raycast: 'integrator.samples_per_voxel' changed between"), [str(r.message) for r in records]
 
+
+# 2. rcq render with volpath follows volpath's own hide_emitters for the clip warning
+
+FOG = """<scene version="3.0.0">
+    <default name="integrator" value="raycast"/>
+    <default name="hide" value="true"/>
+    <default name="far" value="1"/>
+    <integrator type="$integrator"><boolean name="hide_emitters" value="$hide"/></integrator>
+    <medium type="homogeneous" id="fog"><float name="sigma_t" value="1"/><float name="albedo" value="0"/></medium>
+    <sensor type="perspective">
+        <float name="fov" value="30"/><float name="far_clip" value="$far"/><ref id="fog" name="medium"/>
+        <transform name="to_world"><lookat origin="0, 0, 0.5" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="4"/><integer name="height" value="4"/></film>
+    </sensor>
+    <emitter type="constant"/>
+    <shape type="cube"><bsdf type="null"/><ref id="fog" name="interior"/></shape>
+</scene>"""
+
+
+def test_rcq_render_with_volpath_follows_its_hide_emitters_for_the_far_clip_warning(tmp_path, capsys):
+    """review88's fog scene (the camera in a unit-extinction cube at z = 0.5, far_clip 1, the far face 1.5 away, a
+    constant sky of 1), its integrator ``$integrator`` given ``hide_emitters`` ``$hide``. ``rcq render fog.xml -D
+    integrator=volpath`` (hide_emitters true): before, 'volpath: ... its far_clip (1) ends camera rays inside it'
+    was printed, from a check that did not look at volpath's hide_emitters, although volpath hides the sky those
+    rays would show: its image is 0 in every pixel at far_clip 1 and at 3 (past the cube's far corner, 2.06) alike
+    (asserted), so the clip loses nothing; raycast's own check (hide_emitters true) said nothing. Now neither says
+    it; with hide_emitters false both do, as before (volpath's image at far_clip 3: exp(-1.5) x 1 = 0.22 in the
+    centre, black at 1)."""
+    xml = tmp_path / "fog.xml"
+    xml.write_text(FOG, encoding="utf-8")
+    said = {}
+    for integrator in ("volpath", "raycast"):
+        for hide in ("true", "false"):
+            out = tmp_path / f"{integrator}_{hide}.exr"
+            assert cli.main(["render", str(xml), "-D", f"integrator={integrator}", "-D", f"hide={hide}",
+                             "--spp", "4", "-o", str(out)]) == 0
+            said[integrator, hide] = "far_clip (1) ends camera rays inside it" in capsys.readouterr().err
+    assert said == {("volpath", "true"): False, ("raycast", "true"): False,
+                    ("volpath", "false"): True, ("raycast", "false"): True}, said
+    # volpath hiding the emitters: black whether the clip ends the rays in the fog or not
+    for far in ("1", "3"):
+        scene = mi.load_file(str(xml), integrator="volpath", hide="true", far=far)
+        assert np.abs(np.array(mi.render(scene, spp=16))).max() == 0.0
+    shown = np.array(mi.render(mi.load_file(str(xml), integrator="volpath", hide="false", far="3"), spp=64))
+    assert abs(float(shown[1:3, 1:3, 0].mean()) - np.exp(-1.5)) < 0.05
