@@ -22,6 +22,7 @@ r"""review107: four behaviour items earlier sessions found and left.
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import drjit as dr
@@ -237,3 +238,88 @@ def test_rcq_render_with_volpath_follows_its_hide_emitters_for_the_far_clip_warn
         assert np.abs(np.array(mi.render(scene, spp=16))).max() == 0.0
     shown = np.array(mi.render(mi.load_file(str(xml), integrator="volpath", hide="false", far="3"), spp=64))
     assert abs(float(shown[1:3, 1:3, 0].mean()) - np.exp(-1.5)) < 0.05
+
+
+# 3. rcq sweep over TF files of the same contents says so, not "no effect"
+
+TF_A = '{"type": "linear", "points": [[0, 0, 0, 0, 0], [0.3, 0.2, 0.5, 0.9, 0.05], [1, 1, 1, 1, 0.9]]}'
+TF_C = '{"type": "linear", "points": [[0, 0, 0, 0, 0], [0.3, 0.9, 0.2, 0.1, 0.3], [1, 1, 1, 1, 0.9]]}'
+
+
+def _sweep(args, capsys):
+    rc = cli.main(args)
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def test_a_sweep_of_two_tf_files_of_the_same_contents_says_so(tmp_path, monkeypatch, capsys):
+    """``rcq sweep demo -D res=8 -D spp=1 --param tf=a.json,b.json -o sw``, b.json a copy of a.json. Before:
+    "note: --param tf: its 2 values gave the same image, bit for bit; it has no effect on this scene's renders"
+    and ``no_effect`` in results.json: misleading, tf has every effect, the two values differ by name only. Now:
+    the note says the 2 values (a.json, b.json) are files of the same transfer function, the images the same as
+    they should be, under ``same_settings`` in results.json (no ``no_effect``); a resumed sweep (both images
+    kept) says it again; a.json against c.json (another TF) gives no note (their images differ)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "a.json").write_text(TF_A, encoding="utf-8")
+    (tmp_path / "b.json").write_text(TF_A, encoding="utf-8")
+    (tmp_path / "c.json").write_text(TF_C, encoding="utf-8")
+    small = ["-D", "res=8", "-D", "spp=1", "-o", "sw"]
+    for run in ("fresh", "resumed"):
+        rc, said, err = _sweep(["sweep", "demo", "--param", "tf=a.json,b.json", *small], capsys)
+        assert rc == 0, err
+        table = json.loads((tmp_path / "sw" / "results.json").read_text(encoding="utf-8"))
+        assert ("note: --param tf: its 2 values (a.json, b.json) are files of the same transfer function: they "
+                "gave the same image, bit for bit, as they should") in said, (run, said)
+        assert "has no effect" not in said and "no_effect" not in table, run
+        assert list(table["same_settings"]) == ["tf"]
+        assert table["records"][1]["mean_abs_diff"] == 0.0
+        assert [r["kept"] for r in table["records"]] == ([False, False] if run == "fresh" else [True, True])
+    rc, said, err = _sweep(["sweep", "demo", "--param", "tf=a.json,c.json", "--fresh", *small], capsys)
+    assert rc == 0, err
+    table = json.loads((tmp_path / "sw" / "results.json").read_text(encoding="utf-8"))
+    assert "note:" not in said and "same_settings" not in table and "no_effect" not in table
+    assert table["records"][1]["mean_abs_diff"] > 0
+
+
+def _key(defines=None, files=None, integrator="I"):
+    return {"scene": "s.xml", "scene_sha256": "S", "defines": dict(defines or {}), "files": dict(files or {}),
+            "film": [8, 8], "spp": 1, "seed": 0, "variant": "llvm_ad_rgb", "integrator": integrator}
+
+
+def test_same_settings_tells_other_names_from_no_effect():
+    """:func:`rcq.analysis.sweep.same_settings` / ``no_effect`` on made-up keys and digests (every image the same,
+    "P"): a scene default ``data=a.vol,b.vol`` whose two values load files of one content ("D") is the same
+    settings ("files of the same contents"), not no effect; the default ``unused=1,2``, which changes no file
+    the scene loads (nothing says the scene read it), stays no effect; ``samples_per_voxel=2,2.0`` (an option:
+    the same resolved options) is the same setting written otherwise; two values whose resolved options differ
+    (``ambient=0.1,0.2`` without shading) stay no effect; data's files of other contents ("D" and "E") stay no
+    effect; a 2 x 2 sweep where the files agree in one row of the other parameter only stays no effect."""
+    from rcq.analysis.sweep import no_effect, same_settings
+
+    def both(params, keys):
+        digests = {c: "P" for c in keys}
+        return same_settings(params, digests, keys), no_effect(params, digests, keys)
+
+    data = [("data", ["a.vol", "b.vol"])]
+    same, none = both(data, {("a.vol",): _key({"data": "a.vol"}, {"a.vol": "D"}),
+                             ("b.vol",): _key({"data": "b.vol"}, {"b.vol": "D"})})
+    assert list(same) == ["data"] and "are files of the same contents" in same["data"] and none == {}
+    same, none = both(data, {("a.vol",): _key({"data": "a.vol"}, {"a.vol": "D"}),
+                             ("b.vol",): _key({"data": "b.vol"}, {"b.vol": "E"})})
+    assert same == {} and list(none) == ["data"]
+    same, none = both([("unused", ["1", "2"])], {("1",): _key({"unused": "1"}, {"v.vol": "D"}),
+                                                 ("2",): _key({"unused": "2"}, {"v.vol": "D"})})
+    assert same == {} and list(none) == ["unused"]
+    same, none = both([("samples_per_voxel", ["2", "2.0"])], {("2",): _key(), ("2.0",): _key()})
+    assert list(same) == ["samples_per_voxel"] and "the same setting written otherwise" in same["samples_per_voxel"]
+    assert none == {}
+    same, none = both([("ambient", ["0.1", "0.2"])], {("0.1",): _key(integrator="A1"),
+                                                      ("0.2",): _key(integrator="A2")})
+    assert same == {} and list(none) == ["ambient"]
+    two = [("data", ["a.vol", "b.vol"]), ("f", ["1", "2"])]
+    keys = {("a.vol", "1"): _key({"data": "a.vol", "f": "1"}, {"a.vol": "D"}),
+            ("b.vol", "1"): _key({"data": "b.vol", "f": "1"}, {"b.vol": "D"}),
+            ("a.vol", "2"): _key({"data": "a.vol", "f": "2"}, {"a.vol": "D"}),
+            ("b.vol", "2"): _key({"data": "b.vol", "f": "2"}, {"b.vol": "E"})}
+    same, none = both(two, keys)
+    assert same == {} and "data" in none

@@ -111,6 +111,9 @@ class SweepResult:
     integrator_overridden: bool = False
     scene_integrator: str | list | None = None
     no_effect: dict = field(default_factory=dict)  # a swept parameter whose values all gave the same images
+    # ... and, not among those, one whose values are the same settings by other names (two TF files of the same
+    # contents: review107)
+    same_settings: dict = field(default_factory=dict)
     skipped: dict = field(default_factory=dict)  # a combination's name -> why its options cannot be combined
 
     def to_json(self) -> dict:
@@ -123,6 +126,8 @@ class SweepResult:
                 out["scene_integrator"] = self.scene_integrator
         if self.no_effect:
             out["no_effect"] = self.no_effect
+        if self.same_settings:
+            out["same_settings"] = self.same_settings
         if self.skipped:
             out["skipped"] = self.skipped
         return out
@@ -1070,8 +1075,10 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
             thumbs, diffs = _add_differences(result, combos, out_dir, ref_img, step=bar.update, masks=combo_masks,
                                              digests=digests)
         del ref_img
-        result.no_effect = no_effect(result.params, digests)
-        for name, what in result.no_effect.items():
+        keys = {v: r.get("key") for v, r in zip(combos, result.records, strict=True)}
+        result.same_settings = same_settings(result.params, digests, keys)
+        result.no_effect = no_effect(result.params, digests, keys)
+        for name, what in {**result.no_effect, **result.same_settings}.items():
             progress(f"note: --param {name}: {what}")
         _write_tables(result, out_dir)
         from rcq.analysis.plots import contact_sheet
@@ -1213,14 +1220,69 @@ TIME_ONLY = {"empty_space_skipping": "it skips empty space exactly: the image is
              "skip_gaps": "the gaps it jumps are empty: the image is meant to be the same, the time differs"}
 
 
-def no_effect(params, digests: dict) -> dict:
+def _settings(key, name: str) -> str | None:
+    """A render's key (:func:`rcq.analysis.provenance.render_key`) without what names swept parameter ``name``'s
+    value: its ``-D`` value and the names of the files the scene loads (their contents kept); None without a key.
+    Two values whose renders' keys agree so are the same settings by other names (:func:`same_settings`)."""
+    if not isinstance(key, dict):
+        return None
+    k = dict(key)
+    k["defines"] = {d: v for d, v in (k.get("defines") or {}).items() if d != name}
+    k["files"] = sorted((k.get("files") or {}).values())
+    return json.dumps(k, sort_keys=True, default=str)
+
+
+def same_settings(params, digests: dict, keys: dict) -> dict:
+    """The swept parameters (of two values or more) whose values all gave the same image, bit for bit (as
+    :func:`no_effect` finds them), and are the same settings by other names, in every combination of the others:
+    name -> what to make of it (review107: ``--param tf=a.json,b.json`` of two files of the same contents was said
+    to have no effect). A raycast option's values are the same where the renders' resolved options are (two TF
+    files of one TF, ``2`` and ``2.0``); a scene default's where its values make the scene load other files (by
+    name) of the same contents and nothing else differs (a default the scene does not read changes no file: that
+    stays :func:`no_effect`'s). ``keys``: each combination's render key by its values (None: unknown)."""
+    out = {}
+    for name in no_effect(params, digests):
+        p = next(i for i, (n, _) in enumerate(params) if n == name)
+        values = params[p][1]
+        groups: dict = {}
+        for combo in digests:
+            groups.setdefault(combo[:p] + combo[p + 1:], []).append(combo)
+        groups = [g for g in groups.values() if len(g) > 1]
+        same, by_file = bool(groups), False
+        for group in groups:
+            settings = {_settings(keys.get(c), name) for c in group}
+            if None in settings or len(settings) != 1:
+                same = False
+                break
+            files = {tuple(sorted((keys[c].get("files") or {}))) for c in group}
+            by_file = by_file or len(files) > 1
+            if name not in OPTION_NAMES and len(files) == 1:
+                same = False  # a default that changed no file: nothing says the scene read it
+                break
+        if not same:
+            continue
+        shown = ", ".join(map(str, values[:4])) + (", ..." if len(values) > 4 else "")
+        files = by_file or all(str(v).lower().endswith(".json") for v in values)
+        what = ("files of the same contents" if files and name not in OPTION_NAMES else
+                "files of the same transfer function" if files else
+                "the same setting written otherwise (the integrator's options they give are equal)")
+        every = " in every combination of the others" if len(params) > 1 else ""
+        out[name] = (f"its {len(values)} values ({shown}) are {what}{every}: they gave the same image, bit for "
+                     "bit, as they should; sweep values that differ")
+    return out
+
+
+def no_effect(params, digests: dict, keys: dict | None = None) -> dict:
     """The swept parameters (of two values or more) whose values all gave the same image, bit for bit, in every
     combination of the others: name -> what to make of it (review74: ``rcq sweep scatter --integrator raycast
     --param env_samples=1,4`` or a Blinn-Phong coefficient without shading gave identical images without a
-    word). ``digests``: each combination's image digest by its values (:func:`_add_differences`)."""
+    word). ``digests``: each combination's image digest by its values (:func:`_add_differences`); ``keys``
+    (each combination's render key): those that are the same settings by other names are left to
+    :func:`same_settings`."""
     out = {}
+    same = same_settings(params, digests, keys) if keys is not None else {}
     for p, (name, values) in enumerate(params):
-        if len(values) < 2:
+        if len(values) < 2 or name in same:
             continue
         groups: dict = {}
         for combo, d in digests.items():
