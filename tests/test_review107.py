@@ -323,3 +323,147 @@ def test_same_settings_tells_other_names_from_no_effect():
             ("b.vol", "2"): _key({"data": "b.vol", "f": "2"}, {"b.vol": "E"})}
     same, none = both(two, keys)
     assert same == {} and "data" in none
+
+
+# 4. the null-collision estimate follows the medium's shape, as volpath's tracking does
+
+def _ball(res, shape):
+    """review94's user scene (a 48^3 Gaussian blob on 10 % noise, scale 50, its gridvolume's box rotated 30 degrees
+    about (1, 1, 0)) in a null-BSDF ``shape``: ``sphere`` (radius 1), or ``cube`` ([-1, 1]^3, not rotated)."""
+    rng = np.random.default_rng(1)
+    z, y, x = np.mgrid[0:48, 0:48, 0:48] / 47.0
+    g = np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.05) + 0.1 * rng.random((48, 48, 48))
+    T = mi.ScalarTransform4f
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast"},
+        "sensor": {"type": "perspective", "fov": 35,
+                   "to_world": T().look_at(origin=[0.5, 1.0, 3.5], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}},
+        "emitter": {"type": "constant"},
+        "ball": {"type": shape, "bsdf": {"type": "null"}, "interior": {
+            "type": "heterogeneous", "scale": 50.0, "albedo": 0.6,
+            "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(g.astype(np.float32)[..., None]), "accel": False,
+                        "to_world": T().rotate([1, 1, 0], 30).translate([-1, -1, -1]).scale(2)}}}})
+
+
+def _volpath_nulls(scene, paths, seed=7):
+    """volpath's camera-segment null collisions a path, counted (the film's mean and its standard error): ``paths``
+    paths through each pixel centre taking volpath's loop (``src/integrators/volpath.cpp``, Mitsuba 3.9.1) with
+    Mitsuba's own ``Medium::sample_interaction`` (a tentative collision at the majorant, dropped beyond the next
+    surface), real with probability sigma_t / majorant (the segment ends), else null (counted; the ray goes on
+    from it); a null-BSDF medium transition passed into its target medium, an escape or another surface ending
+    it. No rcq code."""
+    s = scene.sensors()[0]
+    W, H = (int(v) for v in s.film().crop_size())
+    n = W * H * paths
+    y, x = np.divmod(np.repeat(np.arange(W * H), paths), W)
+    ray, _ = s.sample_ray(0.0, 0.5, mi.Point2f(((x + 0.5) / W).astype(np.float32),
+                                               ((y + 0.5) / H).astype(np.float32)), mi.Point2f(0.5, 0.5))
+    ray = mi.Ray3f(ray)
+    rng = mi.PCG32(n, mi.UInt64(np.arange(n, dtype=np.uint64) + seed))
+    # the sensor's medium (none: a null pointer)
+    medium = mi.MediumPtr(s.get_medium()) if s.get_medium() is not None else dr.zeros(mi.MediumPtr, n)
+    medium = dr.select(dr.full(mi.Bool, True, n), medium, medium)
+    count, active, needs = dr.zeros(mi.UInt32, n), dr.full(mi.Bool, True, n), dr.full(mi.Bool, True, n)
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    while dr.any(active):
+        in_medium = active & (medium != mi.MediumPtr(None))
+        at_surface = active & ~in_medium
+        mei = medium.sample_interaction(ray, rng.next_float32(), mi.UInt32(0), in_medium)
+        si[needs & in_medium] = scene.ray_intersect(ray, needs & in_medium)
+        needs &= ~in_medium
+        mei.t[in_medium & (si.t < mei.t)] = dr.inf
+        at_surface |= in_medium & ~mei.is_valid()
+        in_medium &= mei.is_valid()
+        real = in_medium & (rng.next_float32() < mei.sigma_t[0] / mei.combined_extinction[0])
+        null = in_medium & ~real
+        count[null] += 1
+        active &= ~real
+        ray.o[null] = mei.p
+        si.t[null] = si.t - mei.t
+        si[at_surface & needs] = scene.ray_intersect(ray, at_surface & needs)
+        through = (at_surface & si.is_valid() & si.shape.is_medium_transition()
+                   & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null))
+        active &= ~(at_surface & ~through)
+        medium[through] = si.target_medium(ray.d)
+        ray[through] = si.spawn_ray(ray.d)
+        needs |= through
+        dr.eval(ray, medium, count, active, needs, si, rng)
+    c = np.array(count, dtype=np.float64).reshape(W * H, paths)
+    return float(c.mean()), float(np.sqrt((c.var(axis=1, ddof=1) / paths).sum()) / (W * H))
+
+
+def _chord_estimate(scene, grids):
+    """The estimate before review107, per pixel: each grid's box chord (``null_collisions_along``, kept for a walk
+    that fails), 0 where the camera ray is stopped (no surface, an opaque one first)."""
+    from rcq.analysis import collisions
+    from rcq.analysis.offsets import pixel_rays
+
+    o, d, (H, W) = pixel_rays(scene)
+    o, d = (np.array(a) for a in np.broadcast_arrays(o, d))
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    n = sum(collisions.null_collisions_along(g, o, d) for g in grids)
+    n[collisions._camera_ray_stopped(scene, 0, np.arange(H * W), W, H)] = 0.0
+    return n
+
+
+@pytest.mark.parametrize("shape,before", [("sphere", 0.11), ("cube", -0.185)])
+def test_the_null_collision_estimate_follows_the_mediums_shape_as_volpath_does(shape, before):
+    """``rcq compare`` / ``rcq render`` estimate volpath's null collisions along the camera rays before it runs
+    (:func:`rcq.analysis.collisions.expected_null_collisions`, the mean over a 16x16 film's pixels here). Before,
+    it integrated over each ray's chord through the grid's own (rotated) box; volpath tracks the medium only
+    between the shape's surfaces, within the medium's axis-aligned box (``Medium::intersect_aabb``; vacuum at
+    the majorant where the rotated grid leaves that box empty). Measured against volpath's own count (64 paths a
+    pixel, :func:`_volpath_nulls`: sphere 9.67, se 0.08; cube 16.46, se 0.12) the box chord was 11 % high in the
+    sphere (10.74: the box's corners outside it) and 18.5 % low in the cube on the rotated grid (13.41: the
+    cube's corners outside the grid's box, inside its axis-aligned one); now the estimate follows the rays'
+    pieces in the shape clipped to the medium's box (the walk raycast's march takes): within 4 standard errors
+    and 1.5 % of the count in both (9.74, 16.48)."""
+    from rcq.analysis import collisions
+
+    scene = _ball(16, shape)
+    grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+    est = float(collisions.expected_null_collisions(scene, grids).mean())
+    count, se = _volpath_nulls(scene, 64)
+    assert abs(est - count) <= 4 * se + 0.015 * count, (est, count, se)
+    chord = float(_chord_estimate(scene, grids).mean())  # the code before: that far off
+    assert abs(chord / count - 1 - before) < 0.03, (chord, count)
+
+
+def test_a_cube_on_its_grids_box_keeps_its_estimate():
+    """absorb.xml (a cube on its grid's box, scale 6) at 16x16: the pieces are the box chords, the estimate as
+    before (5.1640 against 5.1641 a pixel, to 1e-3) and volpath's count 5.17 (se 0.02)."""
+    import rcq.scenes
+    from rcq.analysis import collisions
+    from rcq.io.scene import load_scene_with
+
+    scene = load_scene_with(rcq.scenes.path("absorb.xml"), {"res": "16", "scale": "6"})
+    grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+    est = float(collisions.expected_null_collisions(scene, grids).mean())
+    assert est == pytest.approx(float(_chord_estimate(scene, grids).mean()), rel=1e-3)
+    count, se = _volpath_nulls(scene, 64)
+    assert abs(est - count) <= 4 * se + 0.015 * count, (est, count, se)
+
+
+def test_a_camera_inside_the_cube_counts_only_where_its_sensor_names_the_medium():
+    """review84's camera inside a cube holding an 8^3 grid of 0.5 (scale 4, majorant 400), looking down -z. Its
+    sensor naming the medium: volpath starts in it, 170.5 null collisions a path counted (se 2.1, 64 paths a
+    pixel); the estimate 173.7 a path (within 4 se and 1.5 %). Its sensor naming none: volpath's rays start in no
+    medium and leave the cube into its exterior, none: 0 counted; before, the estimate counted from the camera
+    through the box (173.7 a path, asserted below with the box chord); now it finds no piece in the medium and
+    says none (``render_estimate`` None, the film's sum 0)."""
+    from rcq.analysis import collisions
+    from tests.test_review84 import SCENES
+
+    sensor, shapes = SCENES["camera inside"]
+    assert "medium" in sensor
+    scene = mi.load_dict({"type": "scene", "sensor": sensor, **shapes})
+    est = collisions.render_estimate(scene, 16)["per_path"]
+    count, se = _volpath_nulls(scene, 64)
+    assert abs(est - count) <= 4 * se + 0.015 * count, (est, count, se)
+    scene = mi.load_dict({"type": "scene", "sensor": {k: v for k, v in sensor.items() if k != "medium"}, **shapes})
+    assert _volpath_nulls(scene, 16) == (0.0, 0.0)
+    assert collisions.render_estimate(scene, 16) is None
+    grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+    assert float(collisions.expected_null_collisions(scene, grids).sum()) == 0.0
+    assert _chord_estimate(scene, grids).mean() == pytest.approx(est, rel=0.01)  # the box chord, of volpath's 0

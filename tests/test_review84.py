@@ -158,8 +158,12 @@ SCENES = {
                   "film": _film()}, CUBE),
     "crop window": ({"type": "perspective", "fov": 40, "to_world": LOOK,
                      "film": _film(crop_offset_x=0, crop_offset_y=0, crop_width=3, crop_height=5)}, CUBE),
-    "camera inside": ({"type": "perspective", "fov": 40, "film": _film(),
-                       "to_world": T().look_at(origin=[0, 0, 0], target=[0, 0, -1], up=[0, 1, 0])}, CUBE),
+    # (the sensor names the medium it is in: without, volpath's rays start in no medium and leave the cube into its
+    # exterior, none: no null collisions, which the estimate follows since review107, tests/test_review107.py)
+    "camera inside": ({"type": "perspective", "fov": 40, "film": _film(), "medium": {"type": "ref", "id": "m"},
+                       "to_world": T().look_at(origin=[0, 0, 0], target=[0, 0, -1], up=[0, 1, 0])},
+                      {"m": _medium(_grid8()),
+                       "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "m"}}}),
     "two media": ({"type": "perspective", "fov": 40, "to_world": LOOK, "film": _film()},
                   {"a": {"type": "cube", "to_world": T().translate([-0.5, -0.5, -0.5]).scale(0.5),
                          "bsdf": {"type": "null"}, "interior": _medium(_grid8(), T().translate([-1, -1, -1]))},

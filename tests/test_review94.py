@@ -61,9 +61,10 @@ def test_compare_follows_at_most_4096_rays_at_128_squared(monkeypatch):
     grids, mask = _parts(scene)
     full = collisions.expected_null_collisions(scene, grids)
     followed = []
-    real = collisions.null_collisions_along
-    monkeypatch.setattr(collisions, "null_collisions_along",
-                        lambda g, o, d, steps=None: (followed.append(o.shape[0]), real(g, o, d, steps))[1])
+    real = collisions.null_collisions_in  # (review107: the rays' pieces in the medium's shape, not its box chord)
+    monkeypatch.setattr(collisions, "null_collisions_in",
+                        lambda g, o, d, pieces, steps=None: (followed.append(o.shape[0]),
+                                                             real(g, o, d, pieces, steps))[1])
     out = dense_medium_check(scene, grids, mask, False, lambda s: None)
     assert sum(followed) <= collisions.SAMPLE_RAYS, followed
     assert out["rays_followed"] == sum(followed)
@@ -80,7 +81,8 @@ def test_the_sampled_estimate_is_within_its_tolerance_of_every_pixels(name):
     its film sum within 5 %, its peak no more than the full peak, and the standard error it states neither 0 nor
     over 5 % of the mean (it measures something). Every pixel's mean against the sample's (its se): absorb.xml
     6.389 / 6.347 (0.094), fog.xml (a dense block in a tunnel) 169.92 / 169.93 (0.059), a sphere of a rotated
-    grid 16.08 / 15.91 (0.22), the same at scale 2000 (most rays absorbed early) 22.60 / 21.98 (0.60). At
+    grid 16.08 / 15.91 (0.22), the same at scale 2000 (most rays absorbed early) 22.60 / 21.98 (0.60) (since
+    review107 the counts follow the sphere, not the grid's box: 14.73 / 14.69 (0.21) and 21.53 / 21.04 (0.50)). At
     compare's 4096 rays BENCHMARKS.md's review94 measured 0.35 % at most from 128^2 to 512^2."""
     from rcq.analysis.collisions import expected_null_collisions, sampled_null_collisions
     from rcq.io.scene import load_scene_with

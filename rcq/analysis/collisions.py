@@ -10,7 +10,9 @@ null collisions before a real one (or the exit) is
 
     N_{null} = \int_0^L (\bar\mu - \sigma_t(t))\,T(t)\,dt, \qquad T(t) = e^{-\int_0^t \sigma_t},
 
-computed here along each pixel centre's camera ray through the volume's box, with :math:`\sigma_t` constant
+computed here along each pixel centre's camera ray where volpath tracks the medium: inside its shape, within the
+medium's axis-aligned box (:func:`medium_pieces`; the grid's own box before review107, 11 % high for a sphere in
+it, 18.5 % low for a cube on a rotated grid), with :math:`\sigma_t` constant
 on steps of half a voxel (its value at the step's midpoint), each step's integral exact:
 :math:`(\bar\mu - \sigma_k)\,T_k\,(1 - e^{-\sigma_k h})/\sigma_k`. A homogeneous medium has none (its majorant
 is its :math:`\sigma_t`). Where the medium is dense and has empty space (a grid of scale 1e7 whose corners are
@@ -55,6 +57,25 @@ def box_chords(grid, o: np.ndarray, d: np.ndarray):
     return np.maximum(lo.max(axis=1), 0.0), hi.min(axis=1)
 
 
+def aabb_hits(grids, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Whether the rays ``o + t d`` (N, 3) meet any of the grids' media's world-axis-aligned boxes (t >= 0: the
+    box of its gridvolume's corners, ``Volume::bbox``, within which volpath tracks the medium): the rays that can
+    make null collisions (a grid rotated in its box reaches beyond its own box's chord: vacuum inside its medium's
+    box, whose null collisions volpath counts at the majorant)."""
+    hit = np.zeros(o.shape[0], bool)
+    corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
+    for g in grids:
+        world = corners @ np.linalg.inv(np.asarray(g.to_local, dtype=np.float64)).T
+        lo, hi = world[:, :3].min(axis=0), world[:, :3].max(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a, b = (lo - o) / d, (hi - o) / d
+        inside = (o >= lo) & (o <= hi)
+        t_lo = np.where(d == 0, np.where(inside, -np.inf, np.inf), np.minimum(a, b)).max(axis=1)
+        t_hi = np.where(d == 0, np.where(inside, np.inf, -np.inf), np.maximum(a, b)).min(axis=1)
+        hit |= t_hi >= np.maximum(t_lo, 0.0)
+    return hit
+
+
 def null_collisions_along(grid, o: np.ndarray, d: np.ndarray, steps: int | None = None) -> np.ndarray:
     """:math:`N_{null}` of the module docstring for the rays ``o + t d`` (N, 3) through ``grid``'s box."""
     mu = majorant(grid)
@@ -83,18 +104,107 @@ def null_collisions_along(grid, o: np.ndarray, d: np.ndarray, steps: int | None 
     return out
 
 
+def medium_pieces(scene, grids, pick: np.ndarray, W: int, H: int, sensor: int = 0) -> tuple:
+    """``(o, d, pieces)``: the camera rays through the centres of the picked pixels (row-major indices ``pick`` of
+    the W x H film; ``o``, ``d`` (N, 3), ``d`` unit) and their pieces ``[(t0, t1, which), ...]`` (NumPy, in ray
+    order; ``which`` indexes ``grids``, -1 and ``t0 > t1`` an empty piece) where they are in a volume's medium as
+    volpath tracks it (review107): inside the medium's shape (from the sensor's medium on, each transition
+    surface crossed making the medium its interior or exterior: :func:`rcq.march.extent.media_pieces`, the walk
+    the raycast march takes), clipped to the medium's box, the first segment to the rays' ``maxt`` (far_clip).
+    volpath's null collisions come only there: it samples the medium between the ray's origin and its next
+    surface within the medium's box (``Medium::sample_interaction``, a collision beyond the surface dropped,
+    ``src/integrators/volpath.cpp``); the box's corners outside a sphere are vacuum to it."""
+    from rcq.march.extent import media_pieces
+
+    s = scene.sensors()[sensor]
+    y, x = np.divmod(np.asarray(pick, dtype=np.int64), W)
+    pos = mi.Point2f(((x + 0.5) / W).astype(np.float32), ((y + 0.5) / H).astype(np.float32))
+    ray, _ = s.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
+    n = len(pick)
+    o = np.broadcast_to(np.array(ray.o, dtype=np.float64).T, (n, 3)).copy()
+    d = np.broadcast_to(np.array(ray.d, dtype=np.float64).T, (n, 3)).copy()
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    media = [g.medium for g in grids]
+    ptrs = [m.ptr for m in media]
+    camera = s.get_medium()
+    start = ptrs.index(camera.ptr) if camera is not None and camera.ptr in ptrs else -1
+    ro, rd = mi.Point3f(*(mi.Float(o[:, i].astype(np.float32)) for i in range(3))), \
+        mi.Vector3f(*(mi.Float(d[:, i].astype(np.float32)) for i in range(3)))
+    maxt = dr.select(dr.full(mi.Bool, True, n), ray.maxt, ray.maxt)  # (a width-1 maxt widened to the rays')
+    pieces = media_pieces(scene, media, ro, rd, maxt, dr.full(mi.Bool, True, n), start,
+                          shapes=[g.shapes for g in grids])
+    dr.eval(pieces)
+    out = [(np.maximum(np.array(a, dtype=np.float64), 0.0), np.array(b, dtype=np.float64), np.array(w))
+           for a, b, w in pieces]
+    return o, d, out
+
+
+def null_collisions_in(grids, o: np.ndarray, d: np.ndarray, pieces, steps: int | None = None) -> np.ndarray:
+    """:math:`N_{null}` of the module docstring for the rays ``o + t d`` (N, 3) over their ``pieces`` (of
+    :func:`medium_pieces`), the transmittance carried from piece to piece in ray order (a real collision in any
+    medium ends the camera ray's count). Each piece takes ``steps`` steps (default: half a voxel of its grid's
+    box diagonal, as :func:`null_collisions_along`, whose box chord a piece is no longer than)."""
+    out = np.zeros(o.shape[0])
+    tau = np.zeros(o.shape[0])
+    mus = [majorant(g) for g in grids]
+    for t0, t1, which in pieces:
+        for v, g in enumerate(grids):
+            here = np.flatnonzero((which == v) & (t1 > t0))
+            if here.size == 0:
+                continue
+            k_steps = steps or int(min(MAX_STEPS, max(16, np.ceil(2 * np.sqrt(3.0) * max(g.resolution)))))
+            mu = mus[v]
+            oo, dd, a = o[here], d[here], t0[here]
+            h = (t1[here] - a) / k_steps
+            n, tt = np.zeros(here.size), tau[here]
+            for k in range(k_steps):
+                sig = _sigma_world(g, oo + dd * (a + (k + 0.5) * h)[:, None])
+                sig = np.minimum(sig, mu) if mu > 0 else sig  # (a homogeneous medium: no nulls, it attenuates)
+                sh = sig * h
+                if mu > 0:
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        seg = np.where(sh > 1e-12, -np.expm1(-sh) / np.where(sig > 0, sig, 1.0), h)
+                    n += (mu - sig) * np.exp(-tt) * seg
+                tt = tt + sh
+            out[here] += n
+            tau[here] = tt
+    return out
+
+
 def expected_null_collisions(scene, grids) -> np.ndarray:
-    """:math:`N_{null}` per pixel (H, W), summed over the volumes, along each pixel centre's camera ray (0 where
-    :func:`_camera_ray_stopped`)."""
-    o, d, (H, W) = pixel_rays(scene)
-    o, d = (np.array(a) for a in np.broadcast_arrays(o, d))  # one origin (perspective) or one d (ortho)
-    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
-    total = np.zeros(o.shape[0])
-    for g in grids:
-        total += null_collisions_along(g, o, d)
-    # the camera rays volpath ends before any medium (an opaque shape first, nothing within far_clip) make none
-    total[_camera_ray_stopped(scene, 0, np.arange(H * W), W, H)] = 0.0
+    """:math:`N_{null}` per pixel (H, W), summed over the volumes, along each pixel centre's camera ray inside the
+    media's shapes (:func:`medium_pieces`; 0 where :func:`_camera_ray_stopped`)."""
+    s = scene.sensors()[0]
+    W, H = (int(v) for v in s.film().crop_size())
+    pick = np.arange(H * W)
+    total, _ = _counts(scene, grids, pick, W, H)
     return total.reshape(H, W)
+
+
+def _counts(scene, grids, pick: np.ndarray, W: int, H: int, sensor: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``(n, met)``: :math:`N_{null}` of the picked pixels' centre rays (:func:`medium_pieces`,
+    :func:`null_collisions_in`), 0 where :func:`_camera_ray_stopped`, and whether each meets a medium (a piece);
+    the box chords (:func:`null_collisions_along`, :func:`box_chords`) where the walk fails, as before review107."""
+    try:
+        o, d, pieces = medium_pieces(scene, grids, pick, W, H, sensor)
+        n = null_collisions_in(grids, o, d, pieces)
+        met = np.zeros(len(pick), bool)
+        for t0, t1, _ in pieces:
+            met |= t1 > t0
+    except Exception:  # noqa: BLE001 - an estimate to warn by
+        o, d, _ = pixel_rays(scene, sensor)
+        o, d = (np.array(a)[pick] for a in np.broadcast_arrays(o, d))
+        d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+        n = np.zeros(len(pick))
+        met = np.zeros(len(pick), bool)
+        for g in grids:
+            n += null_collisions_along(g, o, d)
+            t0, t1 = box_chords(g, o, d)
+            met |= t1 > t0
+    # the camera rays volpath ends before any medium (an opaque shape first, nothing within far_clip) make none
+    stopped = _camera_ray_stopped(scene, sensor, pick, W, H)
+    n[stopped], met[stopped] = 0.0, False
+    return n, met
 
 
 #: the most camera rays :func:`sampled_null_collisions` follows (review94: every pixel's took 27 to 72 s of numpy
@@ -153,11 +263,8 @@ def sampled_null_collisions(scene, grids, mask: np.ndarray, thresholds=(), rays:
         mask = np.ones((H, W), bool)
     o, d = (np.array(a) for a in np.broadcast_arrays(o, d))
     d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
-    box = np.zeros(H * W, bool)
-    for g in grids:
-        if majorant(g) > 0:
-            t0, t1 = box_chords(g, o, d)
-            box |= t1 > t0
+    # the rays that can make null collisions: those that meet a medium's box (axis-aligned, volpath's)
+    box = aabb_hits([g for g in grids if majorant(g) > 0], o, d)
     inside = mask.ravel()
     pop_a, pop_b = np.flatnonzero(inside), np.flatnonzero(box & ~inside)
     if pop_a.size + pop_b.size > rays:
@@ -167,10 +274,7 @@ def sampled_null_collisions(scene, grids, mask: np.ndarray, thresholds=(), rays:
         pick_a, w_a = _one_a_stratum(pop_a, n_a, rng)
         pick_b, w_b = _one_a_stratum(pop_b, n_b, rng)
         pick = np.concatenate([pick_a, pick_b])
-        n = np.zeros(pick.size)
-        for g in grids:
-            n += null_collisions_along(g, o[pick], d[pick])
-        n[_camera_ray_stopped(scene, 0, pick, W, H)] = 0.0
+        n, _ = _counts(scene, grids, pick, W, H)
         mean, se = _stratified_mean(n[:n_a], w_a)
         mean_b, _ = _stratified_mean(n[n_a:], w_b)
         clear = all(abs(mean - t) > SAMPLE_Z * se + SAMPLE_MARGIN * t for t in thresholds)
@@ -237,19 +341,9 @@ def render_estimate(scene, spp: int, sensor: int = 0) -> dict | None:
     grids = [g for g in grids if majorant(g) > 0]
     if not grids:
         return None
-    o, d, (H, W) = pixel_rays(scene, sensor)
-    o, d = (np.array(a) for a in np.broadcast_arrays(o, d))
-    pick = np.unique(np.linspace(0, o.shape[0] - 1, min(ESTIMATE_RAYS, o.shape[0])).round().astype(int))
-    o, d = o[pick], d[pick]
-    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
-    n = np.zeros(o.shape[0])
-    met = np.zeros(o.shape[0], bool)
-    for g in grids:
-        n += null_collisions_along(g, o, d)
-        t0, t1 = box_chords(g, o, d)
-        met |= t1 > t0
-    stopped = _camera_ray_stopped(scene, sensor, pick, W, H)
-    n[stopped], met[stopped] = 0.0, False
+    W, H = (int(v) for v in scene.sensors()[sensor].film().crop_size())
+    pick = np.unique(np.linspace(0, W * H - 1, min(ESTIMATE_RAYS, W * H)).round().astype(int))
+    n, met = _counts(scene, grids, pick, W, H, sensor)
     if not met.any():
         return None
     per_pixel = float(n.mean())  # over the film (0 where the rays miss every box)
