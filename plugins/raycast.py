@@ -312,7 +312,10 @@ def _input_changes(integrator, op, scene) -> list:
     seen = getattr(op, "_rcq_inputs", None)
     if seen is None or getattr(op, "integrator", None) is not integrator:
         return []
-    now = _image_inputs(integrator, scene)
+    try:
+        now = _image_inputs(integrator, scene)
+    except Exception:  # noqa: BLE001 - the derivative says why, not this warning
+        return []
     changed = []
     for key, then in seen.items():
         if key not in now or not _same(now[key], then):
@@ -679,8 +682,12 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 inputs = self.renderer.check_gradients(scene)
                 if op is not None and isinstance(getattr(op, "sensor", None), mi.Sensor):
                     # what else the image depends on (its volumes, options, lights): its derivative warns where
-                    # they changed before it (review107: _input_changes)
-                    op._rcq_inputs = _image_inputs(self, scene)
+                    # they changed before it (review107: _input_changes); a warning's note: a scene it cannot
+                    # read (the render says why) notes nothing
+                    try:
+                        op._rcq_inputs = _image_inputs(self, scene)
+                    except Exception:  # noqa: BLE001
+                        pass
                 # a derivative of this image's own rays may follow: sample() counts its calls (several: passes
                 # of samples, other seeds than one wavefront's) and keeps its final state for render_backward
                 replay = bool(inputs) and self._replays_primal(op)
