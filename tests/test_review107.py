@@ -18,6 +18,11 @@ r"""review107: four behaviour items earlier sessions found and left.
    single scattering takes them) and its derivative names what changed. review95 held that such a warning would
    fire for values the image does not depend on (a second sensor, shapes without a medium): it compares the
    render's SceneParameters no more, only those, so a value the image does not take changes silently.
+2. ``rcq render`` with volpath follows volpath's own ``hide_emitters`` for its far_clip / near_clip warning.
+3. ``rcq sweep`` over values that are the same settings by other names (two TF files of the same contents) says so
+   (``same_settings``), not "no effect".
+4. The null-collision estimate of ``rcq compare`` / ``rcq render`` follows the rays' pieces inside the medium's
+   shape, as volpath's tracking does, measured against volpath's own count.
 """
 
 from __future__ import annotations
