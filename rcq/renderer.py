@@ -548,6 +548,7 @@ class VolumeRenderer:
         #: every volume of the scene (``_grid`` is the first); one set of caches each
         self._grids: list[Grid] = []
         self._grid_key = None
+        self._key_names: tuple = ()  # the volumes of the last grids() by name (image_inputs)
         self._box_path = True
         self.caches = new_caches()
         self._volume_caches = [self.caches]
@@ -623,6 +624,8 @@ class VolumeRenderer:
         if held and held[0] is scene:
             return held[1]
         shapes = volume_shapes(scene)
+        # the key's volumes by name, for image_inputs (review107: without a second volume_shapes of the scene)
+        self._key_names = tuple(sh.id() or f"volume {i}" for i, sh in enumerate(shapes))
         media = [mi.traverse(shape.interior_medium()) for shape in shapes]
         tensors = [p[k] for p in media for k in ("sigma_t.data", "sigma_t.value.value", "sigma_t.value.values")
                    if k in p]
@@ -1126,7 +1129,7 @@ class VolumeRenderer:
         (:meth:`uses_lights`). Read after :meth:`grids`."""
         self.grids(scene)
         _, tensors, constants, boxes = self._grid_key
-        names = [sh.id() or f"volume {i}" for i, sh in enumerate(volume_shapes(scene))]
+        names = self._key_names
         out = {}
         if len(tensors) != len(names):  # (a medium of more than one sigma_t entry: named together)
             out["the media's sigma_t"] = tensors
