@@ -77,7 +77,6 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy import stats
 
 
 @dataclass
@@ -156,6 +155,9 @@ def region_test(diff: np.ndarray, se2: np.ndarray, dof: np.ndarray, use: np.ndar
     v = np.where(use, se2, 0.0)
     nu = np.clip(np.where(use, dof, 1.0), 1.0, 1e6)
     w = np.where(use, v * v / nu, 0.0)  # Satterthwaite: (sum v)^2 / sum (v^2 / nu)
+    from scipy import stats  # here, not at import (review106): `rcq render` and `rcq sweep` import this module
+    #                          through rcq.analysis.collisions and compare without a test to run: 1.0-1.4 s each
+
     ps = []
     for n in REGION_GRIDS:
         ys = np.array_split(np.arange(H), min(n, H))
@@ -229,6 +231,8 @@ def agreement(
     t_img = np.where(use, t, 0.0)
     if n == 0:
         return Agreement(not mismatch_exact, 1.0, 1.0, 1.0, 0.0, 0, alpha, 1.0), t_img
+    from scipy import stats  # here, not at import: see region_test
+
     tt, nu = t[use], np.clip(dof[use], 1.0, 1e6)
     p = 2.0 * stats.t.sf(np.abs(tt), nu)
     p_min = float(p.min())

@@ -1,0 +1,93 @@
+"""review106: what a user pays besides the march, on every command.
+
+Each test runs rcq's CLI in a child Python (``cwd`` outside the checkout, so that the installed rcq runs) and
+reads, after the command, which modules it imported: a module that the command does not use costs its import
+on every run. Timings are in BENCHMARKS.md ("review106"), not here.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+CHILD = r"""
+import json, sys
+import rcq.cli
+code = rcq.cli.main(json.loads(sys.argv[1]))
+print(json.dumps({"code": code, "scipy.stats": "scipy.stats" in sys.modules}))
+"""
+
+
+def _run(argv, cwd):
+    proc = subprocess.run([sys.executable, "-c", CHILD, json.dumps(argv)], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_rcq_render_of_a_raycast_scene_does_not_import_scipy_stats(tmp_path):
+    """A user runs ``rcq render demo -o x.exr``. Before review106, cmd_render imported
+    rcq.analysis.collisions for volpath's dense-medium warning, which imports rcq.analysis.stats, which
+    imported scipy.stats at module level: 1.0 to 1.4 s of a 1.9 s command whose render takes 0.2 s
+    (BENCHMARKS.md, review106). Raycast never runs a statistical test; scipy.stats is now imported by the
+    two functions that use it (the agreement test of ``rcq compare``). The image is what it was (BENCHMARKS.md:
+    the same EXR bit for bit before and after)."""
+    out = tmp_path / "x.exr"
+    got = _run(["render", "demo", "-o", str(out), "-D", "res=8", "--spp", "1"], tmp_path)
+    assert got["code"] == 0
+    assert got["scipy.stats"] is False, "rcq render imported scipy.stats (1 s), which it does not use"
+    assert out.is_file() and (tmp_path / "x.png").is_file()
+
+
+def test_rcq_render_of_a_volpath_scene_estimates_collisions_without_scipy_stats(tmp_path):
+    """``rcq render absorb -D integrator=volpath``: the dense-medium estimate that made render import
+    rcq.analysis.collisions still runs, without scipy.stats. The child renders (volpath, 8x8, 1 spp), then
+    asks the same estimate about the scene at scale 1e7, where README says volpath makes some 1e4 null
+    collisions a path (over 1000: the refusal's threshold); scipy.stats is still not imported after both.
+    Before review106 the render alone imported it (1.0 to 1.4 s)."""
+    child = CHILD.replace("print(json.dumps({", """import mitsuba as mi, rcq.scenes
+from rcq.analysis.collisions import render_estimate
+est = render_estimate(mi.load_file(rcq.scenes.path("absorb.xml"), scale="1e7", res="8"), 1)
+print(json.dumps({"per_path": est["per_path"], """)
+    proc = subprocess.run([sys.executable, "-c", child, json.dumps(
+        ["render", "absorb", "-D", "integrator=volpath", "-o", str(tmp_path / "v.exr"), "-D", "res=8", "--spp", "1"])],
+        capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["code"] == 0 and (tmp_path / "v.exr").is_file()
+    assert got["per_path"] > 1000
+    assert got["scipy.stats"] is False
+
+
+def test_rcq_sweep_does_not_import_scipy_stats(tmp_path):
+    """``rcq sweep iso --param samples_per_voxel=1,2``: the sweep's validation imports rcq.analysis.compare
+    (for the medium's pixels) and so, before review106, scipy.stats (1.1 s of a 5.3 s sweep of eight 128²
+    renders, cProfile). Now it is not imported; the sweep's table is written as before."""
+    got = _run(["sweep", "iso", "-D", "res=8", "--spp", "1", "--param", "samples_per_voxel=1,2", "-o",
+                str(tmp_path / "sw"), "-q"], tmp_path)
+    assert got["code"] == 0
+    assert got["scipy.stats"] is False
+    records = json.loads((tmp_path / "sw" / "results.json").read_text())["records"]
+    assert [r["config"]["samples_per_voxel"] for r in records] == ["1", "2"]
+
+
+def test_the_agreement_test_still_gives_its_p_values():
+    """The lazily imported scipy.stats is still what the agreement test uses: two stacks of 4 batches whose
+    pixels differ by exactly 1 with within-pixel spread 0.5 (batches 0, 0, 1, 1 against 1, 1, 2, 2: means
+    0.5 and 1.5, each sample variance 1/3, se^2 = 1/3/4 * 2 = 1/6, t = -1/sqrt(1/6) = -2.449 on Welch's 6
+    degrees of freedom for every pixel) fail; identical stacks pass. Student's t survival at 2.449 with 6
+    degrees of freedom is 0.02494 (tables), so one pixel's two-sided p is 0.0499 and 16 pixels' Sidak
+    p_pixel = 1 - (1 - 0.0499)^16 = 0.559: the sum of t^2 (p 4e-8) and the tiles' test (p 0.002) fail it."""
+    from rcq.analysis.stats import agreement
+
+    a = np.broadcast_to(np.array([0, 0, 1, 1], float)[:, None, None], (4, 4, 4)).copy()
+    b = a + 1.0
+    res, t = agreement(a, b)
+    assert not res.passed
+    assert np.allclose(t, -np.sqrt(6.0), atol=1e-12)
+    assert abs(res.p_pixel - (1 - (1 - 2 * 0.024944) ** 16)) < 2e-3
+    same, _ = agreement(a, a.copy())
+    assert same.passed
