@@ -17,7 +17,7 @@ CHILD = r"""
 import json, sys
 import rcq.cli
 code = rcq.cli.main(json.loads(sys.argv[1]))
-print(json.dumps({"code": code, "scipy.stats": "scipy.stats" in sys.modules}))
+print(json.dumps({"code": code, **{m: m in sys.modules for m in ("scipy.stats", "matplotlib")}}))
 """
 
 
@@ -28,7 +28,7 @@ def _run(argv, cwd):
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def test_rcq_render_of_a_raycast_scene_does_not_import_scipy_stats(tmp_path):
+def test_rcq_render_of_a_raycast_scene_imports_neither_scipy_stats_nor_matplotlib(tmp_path):
     """A user runs ``rcq render demo -o x.exr``. Before review106, cmd_render imported
     rcq.analysis.collisions for volpath's dense-medium warning, which imports rcq.analysis.stats, which
     imported scipy.stats at module level: 1.0 to 1.4 s of a 1.9 s command whose render takes 0.2 s
@@ -39,7 +39,50 @@ def test_rcq_render_of_a_raycast_scene_does_not_import_scipy_stats(tmp_path):
     got = _run(["render", "demo", "-o", str(out), "-D", "res=8", "--spp", "1"], tmp_path)
     assert got["code"] == 0
     assert got["scipy.stats"] is False, "rcq render imported scipy.stats (1 s), which it does not use"
+    assert got["matplotlib"] is False, "rcq render imported matplotlib (0.3-0.4 s) to write its PNG"
     assert out.is_file() and (tmp_path / "x.png").is_file()
+
+
+def _chunks(data):
+    """A PNG's chunks as (type, payload), read by the PNG specification's layout: 8 signature bytes, then
+    length (4 bytes, big-endian), type (4), payload, CRC (4)."""
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    out, i = [], 8
+    while i < len(data):
+        n = int.from_bytes(data[i:i + 4], "big")
+        out.append((data[i + 4:i + 8], data[i + 8:i + 8 + n]))
+        i += 12 + n
+    return out
+
+
+def test_the_png_writer_writes_what_matplotlib_wrote(tmp_path):
+    """write_png's PNG against matplotlib's ``imsave`` of the same 8-bit picture (what write_png called before
+    review106): the header, the 100 dpi and the compressed pixels are the same bytes, and only matplotlib's
+    ``Software`` text is not written. Hard cases: one pixel; black, white and the sRGB knee's neighbours
+    (linear 0.0031308 is 8-bit 10.3: 10); an odd width (a row's length not a multiple of 4 bytes); a
+    difference image passed as 8 bits, which is RGB, not colour-mapped."""
+    import matplotlib.image as mpimg
+
+    from rcq.io.images import srgb8, write_png
+
+    rng = np.random.default_rng(106)
+    cases = [np.zeros((1, 1, 3), np.float32), np.ones((2, 3, 3), np.float32),
+             np.full((3, 5, 3), 0.0031308, np.float32), rng.random((17, 7, 3)).astype(np.float32)]
+    for img in cases:
+        write_png(str(tmp_path / "new.png"), img)
+        mpimg.imsave(str(tmp_path / "old.png"), srgb8(img), format="png")
+        new, old = (_chunks((tmp_path / n).read_bytes()) for n in ("new.png", "old.png"))
+        assert [t for t, _ in old if t == b"tEXt"] == [b"tEXt"]
+        assert new == [c for c in old if c[0] != b"tEXt"], img.shape
+        assert np.array_equal(mpimg.imread(str(tmp_path / "new.png")), mpimg.imread(str(tmp_path / "old.png")))
+    assert srgb8(cases[2])[0, 0, 0] == 10
+    diff = np.round(rng.random((4, 9, 3)) * 255).astype(np.uint8)
+    write_png(str(tmp_path / "new.png"), diff, already_8bit=True)
+    mpimg.imsave(str(tmp_path / "old.png"), diff, format="png")
+    new, old = (_chunks((tmp_path / n).read_bytes()) for n in ("new.png", "old.png"))
+    assert new == [c for c in old if c[0] != b"tEXt"]
+    back = np.round(mpimg.imread(str(tmp_path / "new.png")) * 255).astype(np.uint8)  # floats k / 255 back
+    assert np.array_equal(back[..., :3], diff) and np.all(back[..., 3] == 255)
 
 
 def test_rcq_render_of_a_volpath_scene_estimates_collisions_without_scipy_stats(tmp_path):

@@ -538,10 +538,23 @@ def srgb8(img, exposure: float = 0.0) -> np.ndarray:
 
 
 def write_png(path: str, img, *, exposure: float = 0.0, already_8bit: bool = False) -> None:
-    """Write a PNG: linear float images are tone mapped to sRGB first."""
+    """Write a PNG: linear float images are tone mapped to sRGB first.
+
+    8-bit RGB (what :func:`srgb8` gives, and a sweep's difference images) is written by Pillow as the RGBA
+    that matplotlib's ``imsave`` wrote (alpha 255, 100 dpi): the same pixels, without its 0.3-0.4 s import in
+    every ``rcq render`` (review106); matplotlib's only chunk that is not written is its ``Software`` text.
+    Other arrays (2-D ones, which ``imsave`` colour-maps) still go through matplotlib."""
+    arr = np.asarray(img) if already_8bit else srgb8(img, exposure)
+    if arr.dtype == np.uint8 and arr.ndim == 3 and arr.shape[2] in (3, 4) and arr.size:
+        from PIL import Image  # Pillow, a dependency of matplotlib
+
+        if arr.shape[2] == 3:
+            arr = np.concatenate([arr, np.full(arr.shape[:2] + (1,), 255, np.uint8)], axis=2)
+        with atomic_path(path, ".png") as tmp:
+            Image.fromarray(np.ascontiguousarray(arr), "RGBA").save(tmp, format="png", dpi=(100, 100))
+        return
     import matplotlib.image as mpimg
 
-    arr = np.asarray(img) if already_8bit else srgb8(img, exposure)
     with atomic_path(path, ".png") as tmp:
         mpimg.imsave(tmp, arr, format="png")
 
