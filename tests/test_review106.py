@@ -33,8 +33,10 @@ def test_rcq_render_of_a_raycast_scene_imports_neither_scipy_stats_nor_matplotli
     rcq.analysis.collisions for volpath's dense-medium warning, which imports rcq.analysis.stats, which
     imported scipy.stats at module level: 1.0 to 1.4 s of a 1.9 s command whose render takes 0.2 s
     (BENCHMARKS.md, review106). Raycast never runs a statistical test; scipy.stats is now imported by the
-    two functions that use it (the agreement test of ``rcq compare``). The image is what it was (BENCHMARKS.md:
-    the same EXR bit for bit before and after)."""
+    two functions that use it (the agreement test of ``rcq compare``). Its PNG was written by matplotlib's
+    ``imsave``, whose import took 0.3 to 0.4 s more; Pillow writes the same chunks now (the next test) and
+    matplotlib is not imported. The image is what it was (BENCHMARKS.md: the same EXR bit for bit before and
+    after, the PNGs pixel for pixel)."""
     out = tmp_path / "x.exr"
     got = _run(["render", "demo", "-o", str(out), "-D", "res=8", "--spp", "1"], tmp_path)
     assert got["code"] == 0
