@@ -966,9 +966,25 @@ def _versions() -> str:
     return f"rcq {version('rcq')} (mitsuba {version('mitsuba')}, drjit {version('drjit')})"
 
 
+class _Version(argparse.Action):
+    """``--version``: argparse's version action with the text read when the flag is given (:func:`_versions`
+    reads the installed distributions' metadata: 0.04 to 0.05 s that every command paid while its parser was
+    built, ``--help`` included)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="show program's version number and exit"):
+        super().__init__(option_strings=option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        formatter = parser._get_formatter()  # as argparse's _VersionAction prints it
+        formatter.add_text(_versions())
+        parser._print_message(formatter.format_help(), sys.stdout)
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="rcq", description="Volume ray casting for Mitsuba 3 (rcq).")
-    ap.add_argument("--version", action="version", version=_versions())
+    ap.add_argument("--version", action=_Version)  # read when asked for (review106: 0.04-0.05 s of each command)
     sub = ap.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")

@@ -136,3 +136,26 @@ def test_the_agreement_test_still_gives_its_p_values():
     assert abs(res.p_pixel - (1 - (1 - 2 * 0.024944) ** 16)) < 2e-3
     same, _ = agreement(a, a.copy())
     assert same.passed
+
+
+def test_the_parser_reads_the_versions_only_for_version(monkeypatch, capsys):
+    """Every rcq command builds its parser first. Before review106 the parser's ``--version`` text was made
+    then, three ``importlib.metadata.version`` reads of the installed distributions (0.04 to 0.05 s of every
+    command, ``rcq --help`` included, BENCHMARKS.md). Now none are read while the parser is built, and
+    ``rcq --version`` reads rcq's, mitsuba's and drjit's, printing the line test_review18 checks."""
+    from importlib import metadata
+
+    import pytest
+
+    import rcq.cli
+
+    asked = []
+    real = metadata.version
+    monkeypatch.setattr(metadata, "version", lambda name: asked.append(name) or real(name))
+    parser = rcq.cli.build_parser()
+    assert asked == []
+    with pytest.raises(SystemExit) as stop:
+        parser.parse_args(["--version"])
+    assert stop.value.code == 0
+    assert sorted(asked) == ["drjit", "mitsuba", "rcq"]
+    assert capsys.readouterr().out == f"rcq {real('rcq')} (mitsuba {real('mitsuba')}, drjit {real('drjit')})\n"
