@@ -43,6 +43,7 @@ from rcq.march.extent import (
     media_pieces,
     medium_intervals,
     most_pieces,
+    only_transition,
     point_inside_shape,
     sensor_ray_origins,
     shape_is_grid_box,
@@ -119,8 +120,9 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
                 if g.wrap != "clamp" or g.filter != "trilinear":
                     raise OptionError(f"rcq_exact integrates a clamped trilinear gridvolume; this one's wrap_mode "
                                       f"is {g.wrap!r}, its filter_type {g.filter!r}")
-            self._box = len(grids) == 1 and len(grids[0].shapes) == 1 and shape_is_grid_box(grids[0].shape,
-                                                                                             grids[0].to_world)
+            self._box = (len(grids) == 1 and len(grids[0].shapes) == 1
+                         and shape_is_grid_box(grids[0].shape, grids[0].to_world)
+                         and only_transition(scene, grids[0].shape))
             self._grids = grids
         # one row per ray: an orthographic camera's rays share one direction (Dr.Jit keeps one value)
         o, d = _rays(np.array(ray.o, dtype=np.float64).T, np.array(ray.d, dtype=np.float64).T)

@@ -58,6 +58,7 @@ from rcq.march.extent import (
     media_pieces,
     medium_intervals,
     most_pieces,
+    only_transition,
     point_inside_shape,
     sensor_position,
     sensor_ray_origins,
@@ -672,7 +673,8 @@ class VolumeRenderer:
             # volumes (or one medium in several shapes) take the walk of
             # rcq.march.extent.media_pieces.
             self._box_path = (len(grids) == 1 and len(grids[0].shapes) == 1
-                              and shape_is_grid_box(grids[0].shape, grids[0].to_world))
+                              and shape_is_grid_box(grids[0].shape, grids[0].to_world)
+                              and only_transition(scene, grids[0].shape))
             for g in grids:
                 self._warn_about(scene, g)
             if previous is None:  # a scene new to this renderer (not new data in the same one)

@@ -61,9 +61,22 @@ def shape_is_grid_box(shape, to_world: np.ndarray, rtol: float = 1e-5) -> bool:
     return bool(dist.min(axis=1).max() <= rtol * scale and dist.min(axis=0).max() <= rtol * scale)
 
 
+def only_transition(scene, shape) -> bool:
+    """Whether ``shape`` is the scene's only medium-transition shape, so that the medium is inside it
+    alone. Another one (a sphere inside the medium's cube naming the medium as its ``exterior`` and no
+    interior: a hollow, which volpath leaves empty) changes where the medium is: the box test, which
+    looks at the grid's box alone, does not hold then (review102)."""
+    return all(sh.ptr == shape.ptr for sh in scene.shapes() if sh.is_medium_transition())
+
+
 @dr.syntax
-def _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max: int):
-    """Up to ``k_max`` intervals inside the shape (``t_in``, ``t_out`` lists) and how many each ray has."""
+def _walk(scene, table, o, d, maxt, active, inside0, k_max: int):
+    """Up to ``k_max`` intervals in the medium (``t_in``, ``t_out`` lists) and how many each ray has.
+    ``table``: :func:`transition_table` of the scene for the one medium (index 0): at every medium-transition
+    surface the ray is in the medium after it where that shape's interior (entering) or exterior (leaving)
+    is it, as in volpath. (Before, only the medium's own shape was looked at: a sphere inside the medium's
+    cube naming the medium as its ``exterior`` alone, a hollow in it, was crossed as no surface, and its
+    inside rendered full of the medium: review102.)"""
     width = dr.width(o)
     t_in = [dr.full(mi.Float, dr.inf, width) for _ in range(k_max)]
     t_out = [dr.full(mi.Float, -dr.inf, width) for _ in range(k_max)]
@@ -77,10 +90,10 @@ def _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max: int):
     while dr.hint(live, label="rcq_medium_walk"):
         si = scene.ray_intersect(ray, live)
         t_hit = dr.select(si.is_valid(), t_acc + si.t, dr.inf)
-        ours = si.is_valid() & (si.shape == shape_ptr)
-        entering = ours & (dr.dot(si.n, ray.d) < 0.0)
-        leaving = ours & ~entering
-        # A piece ends where the ray leaves the shape, or at maxt (first segment only) / infinity.
+        after = next_medium(table, si, ray.d, dr.select(inside, mi.Int32(0), mi.Int32(-1))) == 0
+        entering = after & ~inside
+        leaving = inside & ~after
+        # A piece ends where the ray leaves the medium, or at maxt (first segment only) / infinity.
         ends = inside & (leaving | (t_hit >= clip) | ~si.is_valid())
         t_end = dr.minimum(t_hit, clip)
         for k in range(k_max):
@@ -88,8 +101,8 @@ def _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max: int):
             t_in[k] = dr.select(here, start, t_in[k])
             t_out[k] = dr.select(here, t_end, t_out[k])
         count = dr.select(ends, count + 1, count)
-        start = dr.select(entering & ~inside, t_hit, start)
-        inside = dr.select(entering, True, dr.select(leaving, False, inside))
+        start = dr.select(entering, t_hit, start)
+        inside = after
         live &= si.is_valid() & (t_hit < clip)
         clip = dr.select(live, dr.inf, clip)
         t_acc = dr.select(live, t_hit, t_acc)
@@ -139,11 +152,11 @@ def medium_intervals(scene, shape, medium, o, d, maxt, active, inside0=False, k_
     ``counts``: ``(pieces, count)`` instead, ``count`` (``mi.UInt32``, lazy) how many pieces each ray has, kept
     or not (:func:`most_pieces` of it above ``k_max``: some were dropped).
     """
-    shape_ptr = mi.ShapePtr(shape)
+    table = transition_table(scene, [medium])
     if k_max is None:
-        _, _, count = _walk(scene, shape_ptr, o, d, maxt, active, inside0, 1)
+        _, _, count = _walk(scene, table, o, d, maxt, active, inside0, 1)
         k_max = most_pieces(count)
-    t_in, t_out, count = _walk(scene, shape_ptr, o, d, maxt, active, inside0, k_max)
+    t_in, t_out, count = _walk(scene, table, o, d, maxt, active, inside0, k_max)
     box_in, box_out = medium_box(medium, [shape], mi.Ray3f(o, d))
     pieces = [(dr.maximum(t_a, box_in), dr.minimum(t_b, box_out)) for t_a, t_b in zip(t_in, t_out, strict=True)]
     return (pieces, count) if counts else pieces

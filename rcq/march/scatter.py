@@ -77,7 +77,7 @@ import numpy as np
 
 from rcq.errors import OptionError
 from rcq.march import segments
-from rcq.march.extent import medium_box, next_medium
+from rcq.march.extent import medium_box, next_medium, transition_table
 from rcq.march.intervals import unit_box_interval
 from rcq.optics.phase import hg, opaque
 from rcq.volume.grid import Grid
@@ -156,7 +156,9 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M, 
     The ray starts inside the shape (x is a point of the medium) and is
     walked through the scene as volpath walks it: every hit spawns a new ray
     (Mitsuba's offsets); a hit on the shape with :math:`d\\cdot n < 0` enters
-    it, any other hit on it leaves it; other shapes are crossed. Each piece
+    it, any other hit on it leaves it; at every other medium-transition surface the ray is in the medium
+    after it where that shape's interior (entering) or exterior (leaving) is the medium (a hollow in it: a
+    sphere naming the medium as its exterior alone; review102); other shapes are crossed. Each piece
     inside is clipped to the medium's box (``intersect_aabb``) and to
     ``t_max`` and marched at the step ``dt``. ``weight``: reverse mode, as
     for :func:`shadow_transmittance`.
@@ -167,8 +169,8 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M, 
     box_in, box_out = medium_box(exit.medium, [exit.shape], ray)
     lo = dr.maximum(box_in, 0.0)
     hi = dr.minimum(box_out, t_max)
-    shape_ptr = mi.ShapePtr(exit.shape)
     scene = exit.scene
+    table = transition_table(scene, [exit.medium])
     sigma_scale = dr.opaque(mi.Float, grid.scale) if grid.scale_ad is None else grid.scale_ad
     lookup = grid.lookup
     tau = mi.Float(0.0)
@@ -180,16 +182,16 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M, 
         si = scene.ray_intersect(ray, live)
         valid = si.is_valid()
         t_hit = dr.select(valid, t_acc + si.t, dr.inf)
-        ours = valid & (si.shape == shape_ptr)
-        entering = ours & (dr.dot(si.n, ray.d) < 0.0)
-        leaving = ours & ~entering
+        after = next_medium(table, si, ray.d, dr.select(inside, mi.Int32(0), mi.Int32(-1))) == 0
+        entering = after & ~inside
+        leaving = inside & ~after
         ends = live & inside & (leaving | (t_hit >= hi) | ~valid)
         p0 = dr.maximum(start, lo)
         p1 = dr.minimum(t_hit, hi)
         piece = ends & (p1 > p0)
         tau += _piece_depth(lookup, a, b, p0, p1, dt, sigma_scale, piece, weight)
-        start = dr.select(entering & ~inside, t_hit, start)
-        inside = dr.select(entering, True, dr.select(leaving, False, inside))
+        start = dr.select(entering, t_hit, start)
+        inside = after
         live &= valid & (t_hit < hi)
         t_acc = dr.select(live, t_hit, t_acc)
         ray = dr.select(live, si.spawn_ray(ray.d), ray)

@@ -1,0 +1,141 @@
+r"""A user's review: media shaped other than the grid's box, written the way other Mitsuba users write them
+(hollows and one-sided walls inside a medium, open shapes, meshes of their own), rendered with ``raycast``
+and checked against Mitsuba's ``volpath``. Each test's docstring says what the user did, what happened
+before and what happens now.
+
+The statistical test: volpath is rendered twice with independent seeds (``a``, ``b``); each pixel's mean
+``m = (a + b) / 2`` has variance ``E[(a - b)^2] / 4``, so the standard error of the image mean of ``m`` is
+``sqrt(mean((a - b)^2) / (4 n_pixels))``: measured from the renders themselves, for absorption and for
+scattering alike. raycast agrees where its image mean lies within 5 standard errors plus 0.001 of
+volpath's (0.001: raycast's own midpoint-rule error at 8 samples per voxel and volpath's ray offsets, up
+to +0.0008 measured on the shapes here without a hollow); the disagreements fixed here were 15 to 30 times
+that tolerance."""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+T = mi.ScalarTransform4f
+UNIT_BOX = T().translate([-1, -1, -1]).scale(2)  # the gridvolume's unit cube onto [-1, 1]^3
+NULL = {"type": "null"}
+
+
+def _ref(name):
+    return {"type": "ref", "id": name}
+
+
+def _blob(n=12):
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1)
+    return np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.08).astype(np.float32)
+
+
+def _medium(albedo=0.0, vol_to_world=UNIT_BOX):
+    return {"type": "heterogeneous", "albedo": albedo, "scale": 3.0,
+            "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_blob()[..., None]), "to_world": vol_to_world}}
+
+
+def _scene(shapes, res=32, cam=(0, 0, 5), fov=40, sensor_medium=None, **extra):
+    """A perspective camera at ``cam`` looking at the origin, a constant sky of 1, ``shapes`` and ``extra``."""
+    sensor = {"type": "perspective", "fov": fov,
+              "to_world": T().look_at(origin=list(cam), target=[0, 0, 0], up=[0, 1, 0]),
+              "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}}
+    if sensor_medium:
+        sensor["medium"] = _ref(sensor_medium)
+    d = {"type": "scene", "sensor": sensor, "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}}
+    d.update(shapes)
+    d.update(extra)
+    return d
+
+
+def _render(d, integrator, spp, seed=1):
+    return np.array(mi.render(mi.load_dict(dict(d, integrator=integrator)), spp=spp, seed=seed))[..., 0]
+
+
+def _volpath(d, spp=256, depth=-1):
+    """volpath's image (two seeds' mean) and the standard error of its mean (the module's docstring)."""
+    a = _render(d, {"type": "volpath", "max_depth": depth}, spp, seed=11)
+    b = _render(d, {"type": "volpath", "max_depth": depth}, spp, seed=12)
+    return 0.5 * (a + b), float(np.sqrt(np.mean((a - b) ** 2) / (4 * a.size)))
+
+
+def _raycast(d, integrator="raycast"):
+    options = {"type": "raycast", "samples_per_voxel": 8} if integrator == "raycast" else {"type": integrator}
+    return _render(d, options, spp=4)
+
+
+def _cube_with(hollow):
+    """The medium 'ma' in the cube [-1, 1]^3 (its grid's own box: raycast's box test before) and ``hollow``."""
+    return {"ma": _medium(), "cube": {"type": "cube", "bsdf": NULL, "interior": _ref("ma")}, **hollow}
+
+
+#: a sphere inside the medium naming it as its exterior and nothing as its interior: a hollow, which volpath
+#: leaves empty (entering it the ray's medium becomes its interior, none; leaving it, its exterior)
+_BUBBLE = {"bubble": {"type": "sphere", "radius": 0.5, "bsdf": NULL, "exterior": _ref("ma")}}
+
+CASES = {
+    # the hollow in the grid-box cube (the box test looked at the grid's box alone): 0.8955 against 0.9166
+    "a hollow sphere in the cube": lambda: _scene(_cube_with(_BUBBLE)),
+    # the hollow in a sphere (the shape's walk looked at the medium's own shape alone): 0.9027 against 0.9241
+    "a hollow sphere in a sphere": lambda: _scene({
+        "ma": _medium(), "ball": {"type": "sphere", "bsdf": NULL, "interior": _ref("ma")}, **_BUBBLE}),
+    # a one-sided wall: a rectangle facing the camera whose exterior is the medium, its interior none; rays
+    # entering it (d . n < 0) leave the medium, which behind it is empty: 0.8955 against 0.9110
+    "a rectangle naming the medium as its exterior": lambda: _scene(_cube_with({
+        "wall": {"type": "rectangle", "to_world": T().scale(0.5), "bsdf": NULL, "exterior": _ref("ma")}})),
+    # the camera in the medium (the sensor names it), a hollow ahead of it: 0.0430 against 0.0668
+    "the camera in the medium, a hollow ahead": lambda: _scene({
+        "ma": _medium(vol_to_world=T().scale(2.0) @ UNIT_BOX),
+        "cube": {"type": "cube", "to_world": T().scale(2.0), "bsdf": NULL, "interior": _ref("ma")},
+        "bubble": {"type": "sphere", "radius": 0.6, "bsdf": NULL, "exterior": _ref("ma")}},
+        cam=(0, 0.3, 1.4), fov=70, sensor_medium="ma"),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_a_hollow_or_wall_inside_the_medium_is_empty_as_in_volpath(case):
+    """A user hollows out a medium as Mitsuba's nested media are written: a shape inside the medium's
+    shape whose ``exterior`` is the medium and whose ``interior`` is nothing (an air bubble in fog; or a
+    rectangle that names the medium on its back side only). volpath's medium after a surface is the surface's
+    target medium (Mitsuba 3.9.1 ``src/integrators/volpath.cpp``, ``medium = si.target_medium(ray.d)`` for
+    every ``si.is_medium_transition()``; ``target_medium`` in ``include/mitsuba/render/interaction.h``: the
+    interior where ``d . n < 0``), so the hollow is empty. raycast with one medium looked at the medium's own
+    shape alone (the grid-box cube by a box test, another shape by a walk that took every other surface as
+    none) and filled the hollow: image means (32x32, raycast 4 spp, volpath 256 spp) 0.8955 against 0.9166
+    for the sphere in the cube, 0.9027 against 0.9241 in a sphere, 0.8955 against 0.9110 behind the
+    rectangle, 0.0430 against 0.0668 from a camera in the medium (48 to 68 standard errors, no warning). Now
+    the walk follows volpath's rule at every medium-transition surface and the box test is kept for a
+    medium's only such shape: 0.9166, 0.9240, 0.9116, 0.0666."""
+    d = CASES[case]()
+    vp, se = _volpath(d)
+    rc = _raycast(d)
+    assert 0.01 < 1.0 - vp.mean() < 0.99, vp.mean()  # the medium is seen
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+
+
+def test_rcq_exact_leaves_the_hollow_empty_too():
+    """The same hollow sphere in the grid-box cube with ``rcq_exact`` (the float64 twin of raycast's
+    absorption, sharing raycast's walk of the shape but none of its march): it took the same box test, and
+    rendered 0.8955 where volpath renders 0.9166; now 0.9166, as raycast."""
+    d = _scene(_cube_with(_BUBBLE))
+    vp, se = _volpath(d)
+    ex = _raycast(d, "rcq_exact")
+    assert abs(ex.mean() - vp.mean()) < 5 * se + 0.001, (ex.mean(), vp.mean(), se)
+
+
+@pytest.mark.parametrize("outer", ["cube", "sphere"])
+def test_single_scattering_sees_the_hollow_on_its_shadow_rays(outer):
+    """A sun over a scattering medium (albedo 0.8) with a hollow sphere in it, off centre so that the
+    sun's shadow rays cross it: volpath's shadow rays (``sample_emitter``: ``medium = si.target_medium(ray.d)``
+    at every surface) are not attenuated inside the hollow. raycast's shadow march walked the medium's own
+    shape alone: 0.9622 against volpath's 0.9824 (single scattering, ``max_depth=2``, 2 x 256 spp, standard
+    error 0.00013) in the cube, 0.9634 against 0.9771 in a sphere. Now 0.9822 and 0.9772. With the camera's
+    walk fixed and the shadow rays' not, 0.9769 and 0.9730: this test checks the shadow rays' walk too."""
+    d = _scene({"ma": _medium(albedo=0.8), "vol": {"type": outer, "bsdf": NULL, "interior": _ref("ma")},
+                "bubble": {"type": "sphere", "radius": 0.5 if outer == "sphere" else 0.6, "bsdf": NULL,
+                           "to_world": T().translate([0.2, 0.3, 0]), "exterior": _ref("ma")}},
+               sun={"type": "directional", "direction": [0.0, -1, -0.3], "irradiance": 3.0})
+    vp, se = _volpath(d, spp=256, depth=2)
+    rc = _raycast(d)
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
