@@ -1385,13 +1385,27 @@ class VolumeRenderer:
         if p is None:
             return
         origins = sensor_ray_origins(sensor)
+        own = [sh for g in self._grids if sensor_medium is not None and g.medium.ptr == sensor_medium.ptr
+               for sh in g.shapes]
+
+        def nested_in_own(sh, q):
+            """Whether ``q`` is inside a shape of the sensor's own medium that lies inside ``sh`` (a camera in a
+            sphere of medium B, its sensor's medium, inside a cube of A: in B, as its sensor says; review102:
+            it was warned of as in A's cube without naming A)."""
+            def box(x):
+                return np.array(x.bbox().min, np.float64), np.array(x.bbox().max, np.float64)
+
+            lo, hi = box(sh)
+            return any(np.all(box(o)[0] >= lo) and np.all(box(o)[1] <= hi) and point_inside_shape(scene, o, q)
+                       for o in own if o.ptr != sh.ptr)
+
         for g in self._grids:
             if sensor_medium is not None and sensor_medium.ptr == g.medium.ptr:
                 continue
             for sh in g.shapes:
                 box = g.to_local if (self._box_path and len(self._grids) == 1) else None
                 for i, q in enumerate(origins):  # the camera, then its rays' origins (a near_clip moves them)
-                    if point_inside_shape(scene, sh, q, box):
+                    if point_inside_shape(scene, sh, q, box) and not nested_in_own(sh, q):
                         warnings.warn("raycast: " + camera_outside_medium_message(sensor, g.medium, sh, i > 0),
                                       stacklevel=5)
                         return

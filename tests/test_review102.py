@@ -139,3 +139,80 @@ def test_single_scattering_sees_the_hollow_on_its_shadow_rays(outer):
     vp, se = _volpath(d, spp=256, depth=2)
     rc = _raycast(d)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+
+
+def test_a_cylinder_capped_by_disks_is_refused_saying_so():
+    """A user follows the refusal of Mitsuba's open ``cylinder`` ("bound the medium by a closed shape ...,
+    e.g. a cylinder with caps") and caps it with two ``disk`` shapes holding the same medium (the bottom
+    one with ``flip_normals``, so that both face out). volpath renders that closed union (32x32, its image
+    mean 0.912 with the medium seen in it, no pixel black; with the bottom disk facing in, 9 % of them are). raycast checks each shape holding the medium alone,
+    and refused the capped cylinder with the same message, which advised what the user had just done. Now
+    the message says that each shape must be closed on its own and that disks as caps are refused too,
+    and names the remedy (the caps in one mesh)."""
+    ref = _ref("ma")
+    d = _scene({"ma": _medium(),
+                "tube": {"type": "cylinder", "radius": 0.8, "p0": [0, 0, -0.8], "p1": [0, 0, 0.8], "bsdf": NULL,
+                         "interior": ref},
+                "top": {"type": "disk", "to_world": T().translate([0, 0, 0.8]).scale(0.8), "bsdf": NULL,
+                        "interior": ref},
+                "bottom": {"type": "disk", "to_world": T().translate([0, 0, -0.8]).scale(0.8), "flip_normals": True,
+                           "bsdf": NULL, "interior": ref}}, cam=(0, 3, 4))
+    vp, _ = _volpath(d, spp=64)
+    assert 0.5 < vp.mean() < 0.99, vp.mean()  # volpath renders it: the medium seen, nothing black
+    with pytest.raises(Exception) as info:
+        _raycast(d)
+    e = info.value
+    while e.__cause__ is not None:
+        e = e.__cause__
+    said = str(e)
+    assert type(e).__name__ == "SceneError" and "'tube'" in said and "is not closed" in said, said
+    assert "capped by disk shapes is refused too" in said and "in one mesh" in said, said
+
+
+def test_a_hollow_placed_by_an_instance_is_refused_by_name():
+    """A user places the hollow of the first test through a ``shapegroup`` and an ``instance`` (Mitsuba
+    allows media boundaries in a shapegroup: ``src/render/shapegroup.cpp`` refuses emitters, sensors and
+    nested groups only; volpath's hit reports the group's sphere as ``si.shape``, and its exterior as the
+    target medium). raycast's walks know the scene's own shapes only: it filled the hollow, 0.8955 against
+    volpath's 0.9153 (32x32), with a warning that the instance is "not drawn (volpath draws it)", as if it
+    were a surface. (A medium *inside* a shapegroup was refused already, test_review13.) Now refused, a
+    SceneError naming the group's shape, the instance and the medium, and saying to put the shape in the
+    scene itself."""
+    d = _scene({"ma": _medium(), "cube": {"type": "cube", "bsdf": NULL, "interior": _ref("ma")},
+                "group": {"type": "shapegroup", "bubble": {"type": "sphere", "radius": 0.5, "bsdf": NULL,
+                                                           "exterior": _ref("ma")}},
+                "copy": {"type": "instance", "shapegroup": _ref("group"), "to_world": T().translate([0.2, 0, 0])}})
+    with pytest.raises(Exception) as info:
+        _raycast(d)
+    e = info.value
+    while e.__cause__ is not None:
+        e = e.__cause__
+    said = str(e)
+    assert type(e).__name__ == "SceneError" and "'group.bubble'" in said and "'copy'" in said, said
+    assert "exterior 'ma'" in said and "in the scene itself" in said, said
+
+
+def test_a_camera_in_a_nested_medium_its_sensor_names_is_not_warned_of(recwarn):
+    """A user puts the camera inside a sphere of medium B, which lies inside a cube of medium A (the sphere's
+    ``exterior`` A, as Mitsuba's nested media are written), and names B as the sensor's ``medium``: right, and
+    raycast agrees with volpath (0.2320 against 0.2331, 32x32, standard error 0.0008). But raycast warned
+    "sensor 'sensor' is inside shape 'cube', whose interior medium 'ma' it does not name as its medium: its
+    rays start outside every medium ... and see none of this medium", which is false (they see A beyond the
+    sphere) and told the user to name A instead, which would be wrong. Now no such warning; a camera in the
+    cube outside the sphere whose sensor names B is still warned of (there it is in A's cube, not in B)."""
+    def scene(cam):
+        return _scene({"ma": _medium(vol_to_world=T().scale(2.0) @ UNIT_BOX),
+                       "mb": _medium(vol_to_world=T().scale(0.9) @ UNIT_BOX),
+                       "cube": {"type": "cube", "to_world": T().scale(2.0), "bsdf": NULL, "interior": _ref("ma")},
+                       "ball": {"type": "sphere", "radius": 0.9, "bsdf": NULL, "interior": _ref("mb"),
+                                "exterior": _ref("ma")}}, cam=cam, fov=70, sensor_medium="mb")
+    d = scene((0, 0.2, 0.5))
+    rc = _raycast(d)
+    said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
+    assert not said, said
+    vp, se = _volpath(d, spp=128)
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+    recwarn.clear()
+    _raycast(scene((0, 0.2, 1.5)))  # in the cube, outside the sphere
+    said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
+    assert said and "inside shape 'cube'" in said[0], said

@@ -506,7 +506,9 @@ def _check_closed(shapes) -> None:
             raise SceneError(
                 f"the medium's shape {shape.id() or name!r} ({name}) is not closed ({why}): volpath's rays "
                 "that leave its inside through the opening carry the medium away and render black; bound the "
-                "medium by a closed shape (a cube, a sphere, a closed obj/ply mesh, e.g. a cylinder with caps)")
+                "medium by a closed shape (a cube, a sphere, a closed obj/ply mesh, e.g. a cylinder with caps in "
+                "one mesh; each shape holding the medium must be closed on its own: a cylinder capped by disk "
+                "shapes is refused too)")
 
 
 def _check_instanced_media(scene, shapes) -> None:
@@ -518,8 +520,23 @@ def _check_instanced_media(scene, shapes) -> None:
         return
     ours = {sh.interior_medium().ptr for sh in shapes}
     params = mi.traverse(scene)
+    own = {sh.ptr for sh in scene.shapes()}
     for key in params.keys():
         node = params.properties[key][2]
+        if isinstance(node, mi.Shape) and node.ptr not in own and node.is_medium_transition():
+            # a shape of a shapegroup that bounds a medium by its exterior alone (a hollow in the scene's medium,
+            # placed by an instance): volpath's rays change medium there (si.shape is the group's shape, its
+            # target_medium), rcq's walks know the scene's own shapes only and filled it (review102: 0.8955
+            # against volpath's 0.9153, a bubble in a cube)
+            where = key.rsplit(".", 1)[0]
+            inner, outer = node.interior_medium(), node.exterior_medium()
+            names = [f"its {side} {m.id() or m.class_name()!r}" for side, m in (("interior", inner),
+                                                                                   ("exterior", outer)) if m]
+            raise SceneError(
+                f"the shape {where!r} lies in a shapegroup, placed by the instance(s) "
+                f"{', '.join(map(repr, sorted(instances)))}, and is a medium's boundary ({' and '.join(names)}): "
+                "raycast follows the media of the scene's own shapes, not instanced ones; put the shape in the "
+                "scene itself (its to_world the instance's to_world times its own) instead of in a shapegroup")
         if isinstance(node, mi.Medium) and node.class_name() in MEDIA and node.ptr not in ours:
             where = key.split(".interior_medium.")[0] if ".interior_medium." in key else key.rsplit(".", 1)[0]
             raise SceneError(

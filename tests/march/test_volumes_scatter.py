@@ -293,18 +293,23 @@ def test_one_medium_in_two_shapes_shadows_itself():
     verdict, _ = agreement(rc, vp, alpha=0.001, floor=floor)
     print("one medium, two shapes", verdict, rc.mean(), vp.mean())
     assert verdict.passed, str(verdict)
-    original = scatter.make_shadow
+    original, table = scatter.make_shadow, scatter.transition_table
 
     def first_shape_only(g, dt, exit=None):
         if isinstance(exit, scatter.MediaExit):
             return original(g, mi.Float(exit.steps[exit.index]), scatter.ShapeExit(exit.scene, g.shape, g.medium))
         return original(g, dt, exit)
 
+    def first_shape_table(scene, media):
+        # (since review102 ShapeExit's walk takes every medium-transition surface of the medium's: the second
+        # shape is left out of its table here, so that the walk sees the first shape only)
+        return [row for row in table(scene, media) if row[0] == mi.ShapePtr(grid.shape)]
+
     try:
-        scatter.make_shadow = first_shape_only
+        scatter.make_shadow, scatter.transition_table = first_shape_only, first_shape_table
         wrong = render_batches(rs, rs.integrator(), batches=4, spp=32, seed0=0)
     finally:
-        scatter.make_shadow = original
+        scatter.make_shadow, scatter.transition_table = original, table
     verdict, _ = agreement(wrong, vp, alpha=0.001, floor=floor)
     print("first shape only", verdict, wrong.mean())
     assert not verdict.passed, f"shadow rays through the first shape only passed too: {verdict}"
