@@ -1385,13 +1385,18 @@ class VolumeRenderer:
         if p is None:
             return
         origins = sensor_ray_origins(sensor)
-        own = [sh for g in self._grids if sensor_medium is not None and g.medium.ptr == sensor_medium.ptr
-               for sh in g.shapes]
+        def holds_sensors(o):  # the shape's interior is the sensor's medium (none for none: a hollow)
+            inner = o.interior_medium()
+            return inner.ptr == sensor_medium.ptr if (inner is not None and sensor_medium is not None) \
+                else inner is None and sensor_medium is None
+
+        own = [o for o in scene.shapes() if o.is_medium_transition() and holds_sensors(o)]
 
         def nested_in_own(sh, q):
-            """Whether ``q`` is inside a shape of the sensor's own medium that lies inside ``sh`` (a camera in a
-            sphere of medium B, its sensor's medium, inside a cube of A: in B, as its sensor says; review102:
-            it was warned of as in A's cube without naming A)."""
+            """Whether ``q`` is inside a shape whose interior is the sensor's own medium (none, where it names none)
+            that lies inside ``sh``: a camera in a sphere of medium B, its sensor's medium, inside a cube of A is
+            in B, as its sensor says; a camera in a hollow of A (a sphere whose exterior alone is A) whose
+            sensor names none is in none (review102: both were warned of as in A's cube, seeing none of A)."""
             def box(x):
                 return np.array(x.bbox().min, np.float64), np.array(x.bbox().max, np.float64)
 

@@ -84,6 +84,10 @@ CASES = {
     # entering it (d . n < 0) leave the medium, which behind it is empty: 0.8955 against 0.9110
     "a rectangle naming the medium as its exterior": lambda: _scene(_cube_with({
         "wall": {"type": "rectangle", "to_world": T().scale(0.5), "bsdf": NULL, "exterior": _ref("ma")}})),
+    # a homogeneous medium (one voxel over the sphere's box) with the hollow: 0.8451 against 0.8556
+    "a hollow in a homogeneous sphere": lambda: _scene({
+        "ma": {"type": "homogeneous", "sigma_t": 0.8, "albedo": 0.0},
+        "ball": {"type": "sphere", "bsdf": NULL, "interior": _ref("ma")}, **_BUBBLE}),
     # the camera in the medium (the sensor names it), a hollow ahead of it: 0.0430 against 0.0668
     "the camera in the medium, a hollow ahead": lambda: _scene({
         "ma": _medium(vol_to_world=T().scale(2.0) @ UNIT_BOX),
@@ -104,9 +108,9 @@ def test_a_hollow_or_wall_inside_the_medium_is_empty_as_in_volpath(case):
     shape alone (the grid-box cube by a box test, another shape by a walk that took every other surface as
     none) and filled the hollow: image means (32x32, raycast 4 spp, volpath 256 spp) 0.8955 against 0.9166
     for the sphere in the cube, 0.9027 against 0.9241 in a sphere, 0.8955 against 0.9110 behind the
-    rectangle, 0.0430 against 0.0668 from a camera in the medium (48 to 68 standard errors, no warning). Now
-    the walk follows volpath's rule at every medium-transition surface and the box test is kept for a
-    medium's only such shape: 0.9166, 0.9240, 0.9116, 0.0666."""
+    rectangle, 0.8451 against 0.8556 in a homogeneous sphere, 0.0430 against 0.0668 from a camera in the medium (20 to
+    68 standard errors, no warning). Now the walk follows volpath's rule at every medium-transition surface
+    and the box test is kept for a medium's only such shape: 0.9166, 0.9240, 0.9116, 0.8545, 0.0666."""
     d = CASES[case]()
     vp, se = _volpath(d)
     rc = _raycast(d)
@@ -145,10 +149,10 @@ def test_a_cylinder_capped_by_disks_is_refused_saying_so():
     """A user follows the refusal of Mitsuba's open ``cylinder`` ("bound the medium by a closed shape ...,
     e.g. a cylinder with caps") and caps it with two ``disk`` shapes holding the same medium (the bottom
     one with ``flip_normals``, so that both face out). volpath renders that closed union (32x32, its image
-    mean 0.912 with the medium seen in it, no pixel black; with the bottom disk facing in, 9 % of them are). raycast checks each shape holding the medium alone,
-    and refused the capped cylinder with the same message, which advised what the user had just done. Now
-    the message says that each shape must be closed on its own and that disks as caps are refused too,
-    and names the remedy (the caps in one mesh)."""
+    mean 0.912 with the medium seen in it, no pixel black; with the bottom disk facing in, 9 % of them are).
+    raycast checks each shape holding the medium alone, and refused the capped cylinder with the same
+    message, which advised what the user had just done. Now the message says that each shape must be closed
+    on its own and that disks as caps are refused too, and names the remedy (the caps in one mesh)."""
     ref = _ref("ma")
     d = _scene({"ma": _medium(),
                 "tube": {"type": "cylinder", "radius": 0.8, "p0": [0, 0, -0.8], "p1": [0, 0, 0.8], "bsdf": NULL,
@@ -214,5 +218,30 @@ def test_a_camera_in_a_nested_medium_its_sensor_names_is_not_warned_of(recwarn):
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
     recwarn.clear()
     _raycast(scene((0, 0.2, 1.5)))  # in the cube, outside the sphere
+    said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
+    assert said and "inside shape 'cube'" in said[0], said
+
+
+def test_a_camera_in_a_hollow_of_the_medium_is_not_warned_of(recwarn):
+    """A user puts the camera in an air bubble inside a cube of fog (a sphere naming the fog as its
+    ``exterior`` alone) and names no medium on the sensor: right, the camera is in no medium, and its rays
+    see the fog beyond the bubble (raycast 0.1173, volpath 0.1160, 32x32, standard error 0.0006). raycast
+    warned "sensor 'sensor' is inside shape 'cube', whose interior medium 'ma' it does not name as its
+    medium: its rays ... see none of this medium from inside it", false, and told the user to name the fog
+    as the sensor's medium, which would fill the bubble (0.0430). Now not warned; a camera in the fog
+    outside the bubble whose sensor names no medium still is."""
+    def scene(cam):
+        return _scene({"ma": _medium(vol_to_world=T().scale(2.0) @ UNIT_BOX),
+                       "cube": {"type": "cube", "to_world": T().scale(2.0), "bsdf": NULL, "interior": _ref("ma")},
+                       "bubble": {"type": "sphere", "radius": 0.8, "center": [0, 0.2, 1.2], "bsdf": NULL,
+                                  "exterior": _ref("ma")}}, cam=cam, fov=70)
+    d = scene((0, 0.3, 1.4))
+    rc = _raycast(d)
+    said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
+    assert not said, said
+    vp, se = _volpath(d, spp=128)
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+    recwarn.clear()
+    _raycast(scene((0, -0.5, 0.0)))  # in the fog, below the bubble
     said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
     assert said and "inside shape 'cube'" in said[0], said
