@@ -245,3 +245,68 @@ def test_a_camera_in_a_hollow_of_the_medium_is_not_warned_of(recwarn):
     _raycast(scene((0, -0.5, 0.0)))  # in the fog, below the bubble
     said = [str(w.message) for w in recwarn if "does not name as its medium" in str(w.message)]
     assert said and "inside shape 'cube'" in said[0], said
+
+
+def _icosphere(radius=0.9, subdivisions=2):
+    """An icosphere's vertices and faces, every face wound counter-clockwise seen from outside."""
+    t = (1 + 5 ** .5) / 2
+    v = [(-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0), (0, -1, t), (0, 1, t), (0, -1, -t), (0, 1, -t),
+         (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1)]
+    f = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2), (10, 7, 6),
+         (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10),
+         (8, 6, 7), (9, 8, 1)]
+    v = [np.array(p, float) / np.linalg.norm(p) for p in v]
+    for _ in range(subdivisions):
+        cache, finer = {}, []
+
+        def mid(a, b, cache=cache):
+            key = (min(a, b), max(a, b))
+            if key not in cache:
+                m = v[a] + v[b]
+                v.append(m / np.linalg.norm(m))
+                cache[key] = len(v) - 1
+            return cache[key]
+
+        for a, b, c in f:
+            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+            finer += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
+        f = finer
+    return np.array(v) * radius, np.array(f)
+
+
+def _obj(path, v, f):
+    with open(path, "w") as out:
+        out.writelines("v %.9g %.9g %.9g\n" % tuple(p) for p in v)
+        out.writelines("f %d %d %d\n" % tuple(i + 1 for i in t) for t in f)
+    return str(path)
+
+
+def test_a_mesh_with_some_faces_wound_the_other_way_is_refused_by_name(tmp_path):
+    """A user exports a closed mesh (an icosphere of 320 faces) in which some faces are wound clockwise (every
+    7th here, 46 faces: an exporter's or a modelling tool's mistake; the normals Mitsuba uses, ``si.n``, are
+    the faces' own, from their winding: ``src/render/mesh.cpp``, ``face_normal``). Those faces' normals point
+    in, and volpath's rays leaving through them take it as entering (``target_medium``: the interior where
+    d . n < 0), stay in the medium and escape in it, black. raycast's orientation check looks at a majority of
+    probe rays and passed; it rendered 0.9239 against volpath's 0.9052 (32x32, about 45 standard errors),
+    silently. Now refused, a SceneError naming the shape and the edges (138: three per turned face) and how to
+    fix the winding; the same mesh wound consistently renders as volpath does (0.9110 against 0.9109)."""
+    v, f = _icosphere()
+    turned = f.copy()
+    turned[::7] = turned[::7, ::-1]
+
+    def scene(faces, name):
+        return _scene({"vol": {"type": "obj", "filename": _obj(tmp_path / name, v, faces), "bsdf": NULL,
+                               "interior": _medium()}})
+
+    with pytest.raises(Exception) as info:
+        _raycast(scene(turned, "turned.obj"))
+    e = info.value
+    while e.__cause__ is not None:
+        e = e.__cause__
+    said = str(e)
+    assert type(e).__name__ == "SceneError" and "'vol'" in said and "wound against their neighbours" in said, said
+    assert "138 of its edges" in said, said
+    d = scene(f, "good.obj")
+    vp, se = _volpath(d)
+    rc = _raycast(d)
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)

@@ -473,23 +473,32 @@ _OPEN_SHAPES = {"Cylinder": "Mitsuba's cylinder has no caps", "Disk": "a disk bo
                 "Rectangle": "a rectangle bounds no inside"}
 
 
-def _open_edges(shape) -> int:
-    """How many edges of a mesh lie in one face only (0: closed), its vertices welded by position to 1e-6 of
-    its size (a ``cube`` repeats each corner once per face; an exporter repeats a UV seam's vertices, a
-    sphere's poles, with rounding noise such as 0.9 sin(2 pi) = -2e-16 for 0)."""
+def _mesh_edges(shape) -> tuple[int, int]:
+    """``(open, turned)`` of a mesh: how many of its edges lie in one face only (0: closed), and how many its
+    faces traverse more often in one direction than in the other (0: every face wound as its neighbours are;
+    a face wound the other way makes its three edges run twice the same way). Its vertices are welded by
+    position to 1e-6 of its size (a ``cube`` repeats each corner once per face; an exporter repeats a UV
+    seam's vertices, a sphere's poles, with rounding noise such as 0.9 sin(2 pi) = -2e-16 for 0). Each edge is
+    one int64 key (its two welded vertices), so that one 1-D ``np.unique`` finds both (0.58 s for the 82k faces
+    of an icosphere with 2-D rows and ``axis=0``, a tenth of that so)."""
     params = mi.traverse(shape)
     if "vertex_positions" not in params or "faces" not in params:
-        return 0
+        return 0, 0
     verts = np.array(params["vertex_positions"], dtype=np.float64).reshape(-1, 3)
     faces = np.array(params["faces"], dtype=np.int64).reshape(-1, 3)
     if verts.size == 0 or faces.size == 0:
-        return 0
+        return 0, 0
     size = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))
     cells = np.rint((verts - verts.min(axis=0)) / max(1e-6 * size, 1e-30)).astype(np.int64)
     weld = np.unique(cells, axis=0, return_inverse=True)[1].ravel()
-    edges = np.sort(weld[np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])], axis=1)
-    edges = edges[edges[:, 0] != edges[:, 1]]
-    return int((np.unique(edges, axis=0, return_counts=True)[1] == 1).sum()) if edges.size else 0
+    directed = weld[np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])]
+    directed = directed[directed[:, 0] != directed[:, 1]]
+    if not directed.size:
+        return 0, 0
+    lo, hi = directed.min(axis=1), directed.max(axis=1)
+    _, which, counts = np.unique(lo * (int(weld.max()) + 1) + hi, return_inverse=True, return_counts=True)
+    forward = np.where(directed[:, 0] < directed[:, 1], 1, -1)  # +1 one way along the edge, -1 the other
+    return int((counts == 1).sum()), int((np.bincount(which.ravel(), weights=forward) != 0).sum())
 
 
 def _check_closed(shapes) -> None:
@@ -500,8 +509,18 @@ def _check_closed(shapes) -> None:
         name = shape.class_name()
         why = _OPEN_SHAPES.get(name)
         if why is None and shape.is_mesh():
-            n = _open_edges(shape)
+            n, turned = _mesh_edges(shape)
             why = f"{n} of its edges lie in one face only" if n else None
+            if turned and not n:
+                # closed, but some faces wound against their neighbours: their normals point in, and volpath's
+                # rays leaving through them stay in the medium (d . n < 0: entering) and escape in it, black
+                # (review102: an icosphere with every 7th face turned, raycast 0.9239 against volpath 0.9052)
+                raise SceneError(
+                    f"the medium's shape {shape.id() or name!r} ({name}) has faces wound against their "
+                    f"neighbours ({turned} of its edges run the same way in both of their faces): those faces' "
+                    "normals point inwards, so volpath's rays leaving through them stay in the medium and escape "
+                    "in it, rendering black; wind every face counter-clockwise seen from outside (e.g. Blender's "
+                    "Mesh > Normals > Recalculate Outside, or trimesh.repair.fix_winding)")
         if why is not None:
             raise SceneError(
                 f"the medium's shape {shape.id() or name!r} ({name}) is not closed ({why}): volpath's rays "
