@@ -310,3 +310,46 @@ def test_a_mesh_with_some_faces_wound_the_other_way_is_refused_by_name(tmp_path)
     vp, se = _volpath(d)
     rc = _raycast(d)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+
+
+@pytest.mark.parametrize("how", ["a sphere with flip_normals", "an obj wound clockwise"])
+def test_a_hollow_modelled_by_inward_normals_renders_as_volpath_does(how, tmp_path, recwarn):
+    """A user models the hollow of the first test the other way Mitsuba allows: a shape inside the fog cube
+    whose normals point inwards (``flip_normals=true``, or a mesh wound clockwise) and whose ``interior`` is
+    the fog. volpath's rays entering it meet its normals from inside (d . n > 0: its exterior, none) and
+    leaving it from outside (its interior, the fog): a hollow, 0.9173 and 0.9165 (one seed, 32x32, 256 spp),
+    as the hollow written with ``exterior`` (0.9166). raycast refused it as an inside-out medium shape ("rays
+    leaving it carry the medium away and render black", which the cube around it prevents). Now a shape
+    turned inside out within a shape holding the same medium is taken as the hollow it is: 0.9166 and 0.9158,
+    without the nesting warning (which said rays leaving it are in no medium)."""
+    hole = ({"type": "sphere", "radius": 0.5, "flip_normals": True} if how == "a sphere with flip_normals" else
+            {"type": "obj", "filename": _obj(tmp_path / "hole.obj", *_clockwise(_icosphere(0.5)))})
+    d = _scene(_cube_with({"hole": dict(hole, bsdf=NULL, interior=_ref("ma"))}))
+    rc = _raycast(d)
+    said = [str(w.message) for w in recwarn if "'hole'" in str(w.message)]
+    assert not said, said
+    vp, se = _volpath(d)
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+    solid = _raycast(_scene(_cube_with({})))
+    assert rc.mean() - solid.mean() > 0.015, (rc.mean(), solid.mean())  # the hollow is there
+
+
+def _clockwise(mesh):
+    v, f = mesh
+    return v, f[:, ::-1]
+
+
+def test_an_inside_out_shape_inside_a_cube_of_another_medium_renders_as_volpath_does():
+    """The same flipped sphere (interior the fog 'ma') inside a cube of another medium 'mb': volpath's rays
+    entering the sphere take its exterior (none), leaving it its interior, the fog, up to the cube's face,
+    where they take the cube's exterior (none): the fog fills the cube's inside beyond the sphere, not the
+    world (nothing black: the darkest pixel 0.566). raycast refused it as inside out; now it renders it as
+    volpath does (0.9599 against 0.9598, 32x32, standard error 0.0002). Alone
+    (test_review13) such a sphere is still refused: nothing ends its fog."""
+    d = _scene({"ma": _medium(), "mb": _medium(vol_to_world=T().scale(0.8) @ UNIT_BOX),
+                "cube": {"type": "cube", "bsdf": NULL, "interior": _ref("mb")},
+                "hole": {"type": "sphere", "radius": 0.5, "flip_normals": True, "bsdf": NULL,
+                         "interior": _ref("ma")}})
+    vp, se = _volpath(d)
+    rc = _raycast(d)
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)

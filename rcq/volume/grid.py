@@ -346,34 +346,76 @@ def _check_null_bsdfs(shapes) -> None:
 _PROBES = np.array([v for v in np.ndindex(3, 3, 3) if sum(c == 1 for c in v) in (2, 0)], np.float64) - 1.0
 
 
-def _check_outward(scene, shapes) -> None:
-    """Every medium's shape faces outwards. volpath takes a shape's ``interior`` on the side its normals
-    point away from (entering: d . n < 0, ``SurfaceInteraction::target_medium``); a shape whose normals point
-    inwards (a ``to_world`` that mirrors, whose negative determinant turns a mesh's winding and a sphere's
-    normals inside out in Mitsuba 3.9.1; ``flip_normals``; a mesh wound clockwise) has its interior medium
-    *outside* it: volpath's rays that leave it carry the medium away and come back black, and rcq's box test
-    drew the medium inside. Rays from outside the shape's bounding box towards its centre must enter it at
-    their first hit of the shape (an open surface is hit from both sides alike and passes)."""
+def inside_out(scene, shape) -> bool:
+    """Whether ``shape``'s normals point inwards: rays from outside its bounding box towards its centre leave
+    it at their first hit of it (d . n > 0) more often than they enter it (an open surface is hit from both
+    sides alike: False). A ``to_world`` that mirrors (a negative determinant turns a mesh's winding and a
+    sphere's normals inside out in Mitsuba 3.9.1), ``flip_normals`` or a mesh wound clockwise does it."""
     dirs = _PROBES / np.linalg.norm(_PROBES, axis=1, keepdims=True)
+    box = shape.bbox()
+    lo, hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
+    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
+    origin = 0.5 * (lo + hi) - 2.0 * radius * dirs
+    ray = mi.Ray3f(mi.Point3f(*origin.T.astype(np.float32)), mi.Vector3f(*dirs.T.astype(np.float32)))
+    ptr = mi.ShapePtr(shape)
+    sign = mi.Float(0.0)  # d . n at the first hit of this shape (0: not hit)
+    live = mi.Bool(True)
+    for _ in range(8):  # other shapes in front of it (a medium nested in another) are crossed
+        si = scene.ray_intersect(ray, live)
+        ours = live & si.is_valid() & (si.shape == ptr)
+        sign = dr.select(ours, dr.sign(dr.dot(si.n, ray.d)), sign)
+        live &= si.is_valid() & ~ours
+        if not dr.any(live):
+            break
+        ray = dr.select(live, si.spawn_ray(ray.d), ray)
+    signs = np.array(sign)
+    return bool((signs > 0).sum() > (signs < 0).sum())
+
+
+def _point_inside(scene, shape, p) -> bool:
+    """Whether the world point ``p`` is inside the closed, outward-facing ``shape`` (its bounding box, then the
+    first crossing of it along a ray from ``p``, leaving it: inside)."""
+    lo, hi = np.array(shape.bbox().min, np.float64), np.array(shape.bbox().max, np.float64)
+    if np.any(p <= lo) or np.any(p >= hi):
+        return False
+    ptr = mi.ShapePtr(shape)
+    ray = mi.Ray3f(mi.Point3f(*(float(c) for c in p)), dr.normalize(mi.Vector3f(0.5773, 0.5774, 0.5775)))
+    for _ in range(64):
+        si = scene.ray_intersect(ray)
+        if not bool(si.is_valid()[0]):
+            return False
+        if bool((si.shape == ptr)[0]):
+            return bool((dr.dot(si.n, ray.d) > 0.0)[0])
+        ray = si.spawn_ray(ray.d)
+    return False
+
+
+def hollow_of(scene, shape, shapes):
+    """An outward-facing shape of ``shapes`` (each holding a medium) around the inside-out ``shape`` (its box
+    holds ``shape``'s, ``shape``'s box centre inside it), or None. ``shape`` is then a hollow modelled by
+    inward normals: volpath's rays entering it (d . n > 0 there) take its exterior, leaving it its interior,
+    which ends at the surface of the shape around (review102: an inward-wound sphere mesh in a fog cube,
+    volpath 0.9165, as the same hollow written with ``exterior``, 0.9166); raycast's walk follows the same
+    rule. Without such a shape its interior medium reaches beyond every surface, and volpath renders black."""
+    lo, hi = np.array(shape.bbox().min, np.float64), np.array(shape.bbox().max, np.float64)
+    for o in shapes:
+        if o.ptr == shape.ptr:
+            continue
+        olo, ohi = np.array(o.bbox().min, np.float64), np.array(o.bbox().max, np.float64)
+        if np.all(olo <= lo) and np.all(ohi >= hi) and not inside_out(scene, o) \
+                and _point_inside(scene, o, 0.5 * (lo + hi)):
+            return o
+    return None
+
+
+def _check_outward(scene, shapes) -> None:
+    """Every medium's shape faces outwards (:func:`inside_out`), but for a hollow (:func:`hollow_of`). volpath
+    takes a shape's ``interior`` on the side its normals point away from (entering: d . n < 0,
+    ``SurfaceInteraction::target_medium``); a shape whose normals point inwards has its interior medium
+    *outside* it: volpath's rays that leave it carry the medium away and come back black, and rcq's box test
+    drew the medium inside."""
     for shape in shapes:
-        box = shape.bbox()
-        lo, hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
-        radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
-        origin = 0.5 * (lo + hi) - 2.0 * radius * dirs
-        ray = mi.Ray3f(mi.Point3f(*origin.T.astype(np.float32)), mi.Vector3f(*dirs.T.astype(np.float32)))
-        ptr = mi.ShapePtr(shape)
-        sign = mi.Float(0.0)  # d . n at the first hit of this shape (0: not hit)
-        live = mi.Bool(True)
-        for _ in range(8):  # other shapes in front of it (a medium nested in another) are crossed
-            si = scene.ray_intersect(ray, live)
-            ours = live & si.is_valid() & (si.shape == ptr)
-            sign = dr.select(ours, dr.sign(dr.dot(si.n, ray.d)), sign)
-            live &= si.is_valid() & ~ours
-            if not dr.any(live):
-                break
-            ray = dr.select(live, si.spawn_ray(ray.d), ray)
-        signs = np.array(sign)
-        if (signs > 0).sum() > (signs < 0).sum():
+        if inside_out(scene, shape) and hollow_of(scene, shape, shapes) is None:
             raise SceneError(
                 f"the medium's shape {shape.id() or shape.class_name()!r} is inside out: its normals point "
                 "inwards (a to_world that mirrors, i.e. a negative scale or determinant, turns them in in "
