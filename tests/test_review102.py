@@ -353,3 +353,25 @@ def test_an_inside_out_shape_inside_a_cube_of_another_medium_renders_as_volpath_
     vp, se = _volpath(d)
     rc = _raycast(d)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+
+
+def test_a_homogeneous_hollow_by_inward_normals_needs_its_own_medium_around():
+    """The flipped sphere of the test before holding a *homogeneous* medium inside a cube of another one:
+    volpath's homogeneous medium is unbounded, and fills the cube beyond the sphere; rcq bounds it by its own
+    shapes' box, the sphere's, which holds none of it. Taken as a hollow it rendered 0.9833 against volpath's
+    0.9664 (32x32); so it stays refused as inside out. Inside a cube of the same homogeneous medium (whose box
+    bounds it) it renders as volpath does (0.7289 against 0.7290)."""
+    homogeneous = {"type": "homogeneous", "sigma_t": 0.8, "albedo": 0.0}
+    hole = {"type": "sphere", "radius": 0.5, "flip_normals": True, "bsdf": NULL, "interior": _ref("ma")}
+    d = _scene({"ma": homogeneous, "mb": _medium(vol_to_world=T().scale(0.8) @ UNIT_BOX),
+                "cube": {"type": "cube", "bsdf": NULL, "interior": _ref("mb")}, "hole": hole})
+    with pytest.raises(Exception) as info:
+        _raycast(d)
+    e = info.value
+    while e.__cause__ is not None:
+        e = e.__cause__
+    assert type(e).__name__ == "SceneError" and "'hole' is inside out" in str(e), str(e)
+    d = _scene({"ma": homogeneous, "cube": {"type": "cube", "bsdf": NULL, "interior": _ref("ma")}, "hole": hole})
+    vp, se = _volpath(d)
+    rc = _raycast(d)
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)

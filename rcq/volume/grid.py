@@ -396,10 +396,18 @@ def hollow_of(scene, shape, shapes):
     inward normals: volpath's rays entering it (d . n > 0 there) take its exterior, leaving it its interior,
     which ends at the surface of the shape around (review102: an inward-wound sphere mesh in a fog cube,
     volpath 0.9165, as the same hollow written with ``exterior``, 0.9166); raycast's walk follows the same
-    rule. Without such a shape its interior medium reaches beyond every surface, and volpath renders black."""
+    rule. Without such a shape its interior medium reaches beyond every surface, and volpath renders black.
+    For a homogeneous medium only a shape of the same medium counts (its box bounds rcq's one voxel)."""
     lo, hi = np.array(shape.bbox().min, np.float64), np.array(shape.bbox().max, np.float64)
+    med = shape.interior_medium()
     for o in shapes:
         if o.ptr == shape.ptr:
+            continue
+        if med.is_homogeneous() and o.interior_medium().ptr != med.ptr:
+            # rcq bounds a homogeneous medium by its own shapes' box (Mitsuba's is unbounded): the inside-out
+            # shape's box would hold none of the medium, which lies outside it (a homogeneous hollow in a cube
+            # of another medium: raycast 0.9833 against volpath's 0.9664); a shape of the same medium around it
+            # makes the box (review102)
             continue
         olo, ohi = np.array(o.bbox().min, np.float64), np.array(o.bbox().max, np.float64)
         if np.all(olo <= lo) and np.all(ohi >= hi) and not inside_out(scene, o) \
