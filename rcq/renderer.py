@@ -58,6 +58,7 @@ from rcq.march.extent import (
     media_pieces,
     medium_intervals,
     most_pieces,
+    only_transition,
     point_inside_shape,
     sensor_position,
     sensor_ray_origins,
@@ -675,7 +676,8 @@ class VolumeRenderer:
             # volumes (or one medium in several shapes) take the walk of
             # rcq.march.extent.media_pieces.
             self._box_path = (len(grids) == 1 and len(grids[0].shapes) == 1
-                              and shape_is_grid_box(grids[0].shape, grids[0].to_world))
+                              and shape_is_grid_box(grids[0].shape, grids[0].to_world)
+                              and only_transition(scene, grids[0].shape))
             for g in grids:
                 self._warn_about(scene, g)
             if previous is None:  # a scene new to this renderer (not new data in the same one)
@@ -1429,13 +1431,32 @@ class VolumeRenderer:
         if p is None:
             return
         origins = sensor_ray_origins(sensor)
+        def holds_sensors(o):  # the shape's interior is the sensor's medium (none for none: a hollow)
+            inner = o.interior_medium()
+            return inner.ptr == sensor_medium.ptr if (inner is not None and sensor_medium is not None) \
+                else inner is None and sensor_medium is None
+
+        own = [o for o in scene.shapes() if o.is_medium_transition() and holds_sensors(o)]
+
+        def nested_in_own(sh, q):
+            """Whether ``q`` is inside a shape whose interior is the sensor's own medium (none, where it names none)
+            that lies inside ``sh``: a camera in a sphere of medium B, its sensor's medium, inside a cube of A is
+            in B, as its sensor says; a camera in a hollow of A (a sphere whose exterior alone is A) whose
+            sensor names none is in none (review102: both were warned of as in A's cube, seeing none of A)."""
+            def box(x):
+                return np.array(x.bbox().min, np.float64), np.array(x.bbox().max, np.float64)
+
+            lo, hi = box(sh)
+            return any(np.all(box(o)[0] >= lo) and np.all(box(o)[1] <= hi) and point_inside_shape(scene, o, q)
+                       for o in own if o.ptr != sh.ptr)
+
         for g in self._grids:
             if sensor_medium is not None and sensor_medium.ptr == g.medium.ptr:
                 continue
             for sh in g.shapes:
                 box = g.to_local if (self._box_path and len(self._grids) == 1) else None
                 for i, q in enumerate(origins):  # the camera, then its rays' origins (a near_clip moves them)
-                    if point_inside_shape(scene, sh, q, box):
+                    if point_inside_shape(scene, sh, q, box) and not nested_in_own(sh, q):
                         warnings.warn("raycast: " + camera_outside_medium_message(sensor, g.medium, sh, i > 0),
                                       stacklevel=5)
                         return

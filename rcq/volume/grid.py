@@ -346,34 +346,84 @@ def _check_null_bsdfs(shapes) -> None:
 _PROBES = np.array([v for v in np.ndindex(3, 3, 3) if sum(c == 1 for c in v) in (2, 0)], np.float64) - 1.0
 
 
-def _check_outward(scene, shapes) -> None:
-    """Every medium's shape faces outwards. volpath takes a shape's ``interior`` on the side its normals
-    point away from (entering: d . n < 0, ``SurfaceInteraction::target_medium``); a shape whose normals point
-    inwards (a ``to_world`` that mirrors, whose negative determinant turns a mesh's winding and a sphere's
-    normals inside out in Mitsuba 3.9.1; ``flip_normals``; a mesh wound clockwise) has its interior medium
-    *outside* it: volpath's rays that leave it carry the medium away and come back black, and rcq's box test
-    drew the medium inside. Rays from outside the shape's bounding box towards its centre must enter it at
-    their first hit of the shape (an open surface is hit from both sides alike and passes)."""
+def inside_out(scene, shape) -> bool:
+    """Whether ``shape``'s normals point inwards: rays from outside its bounding box towards its centre leave
+    it at their first hit of it (d . n > 0) more often than they enter it (an open surface is hit from both
+    sides alike: False). A ``to_world`` that mirrors (a negative determinant turns a mesh's winding and a
+    sphere's normals inside out in Mitsuba 3.9.1), ``flip_normals`` or a mesh wound clockwise does it."""
     dirs = _PROBES / np.linalg.norm(_PROBES, axis=1, keepdims=True)
+    box = shape.bbox()
+    lo, hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
+    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
+    origin = 0.5 * (lo + hi) - 2.0 * radius * dirs
+    ray = mi.Ray3f(mi.Point3f(*origin.T.astype(np.float32)), mi.Vector3f(*dirs.T.astype(np.float32)))
+    ptr = mi.ShapePtr(shape)
+    sign = mi.Float(0.0)  # d . n at the first hit of this shape (0: not hit)
+    live = mi.Bool(True)
+    for _ in range(8):  # other shapes in front of it (a medium nested in another) are crossed
+        si = scene.ray_intersect(ray, live)
+        ours = live & si.is_valid() & (si.shape == ptr)
+        sign = dr.select(ours, dr.sign(dr.dot(si.n, ray.d)), sign)
+        live &= si.is_valid() & ~ours
+        if not dr.any(live):
+            break
+        ray = dr.select(live, si.spawn_ray(ray.d), ray)
+    signs = np.array(sign)
+    return bool((signs > 0).sum() > (signs < 0).sum())
+
+
+def _point_inside(scene, shape, p) -> bool:
+    """Whether the world point ``p`` is inside the closed, outward-facing ``shape`` (its bounding box, then the
+    first crossing of it along a ray from ``p``, leaving it: inside)."""
+    lo, hi = np.array(shape.bbox().min, np.float64), np.array(shape.bbox().max, np.float64)
+    if np.any(p <= lo) or np.any(p >= hi):
+        return False
+    ptr = mi.ShapePtr(shape)
+    ray = mi.Ray3f(mi.Point3f(*(float(c) for c in p)), dr.normalize(mi.Vector3f(0.5773, 0.5774, 0.5775)))
+    for _ in range(64):
+        si = scene.ray_intersect(ray)
+        if not bool(si.is_valid()[0]):
+            return False
+        if bool((si.shape == ptr)[0]):
+            return bool((dr.dot(si.n, ray.d) > 0.0)[0])
+        ray = si.spawn_ray(ray.d)
+    return False
+
+
+def hollow_of(scene, shape, shapes):
+    """An outward-facing shape of ``shapes`` (each holding a medium) around the inside-out ``shape`` (its box
+    holds ``shape``'s, ``shape``'s box centre inside it), or None. ``shape`` is then a hollow modelled by
+    inward normals: volpath's rays entering it (d . n > 0 there) take its exterior, leaving it its interior,
+    which ends at the surface of the shape around (review102: an inward-wound sphere mesh in a fog cube,
+    volpath 0.9165, as the same hollow written with ``exterior``, 0.9166); raycast's walk follows the same
+    rule. Without such a shape its interior medium reaches beyond every surface, and volpath renders black.
+    For a homogeneous medium only a shape of the same medium counts (its box bounds rcq's one voxel)."""
+    lo, hi = np.array(shape.bbox().min, np.float64), np.array(shape.bbox().max, np.float64)
+    med = shape.interior_medium()
+    for o in shapes:
+        if o.ptr == shape.ptr:
+            continue
+        if med.is_homogeneous() and o.interior_medium().ptr != med.ptr:
+            # rcq bounds a homogeneous medium by its own shapes' box (Mitsuba's is unbounded): the inside-out
+            # shape's box would hold none of the medium, which lies outside it (a homogeneous hollow in a cube
+            # of another medium: raycast 0.9833 against volpath's 0.9664); a shape of the same medium around it
+            # makes the box (review102)
+            continue
+        olo, ohi = np.array(o.bbox().min, np.float64), np.array(o.bbox().max, np.float64)
+        if np.all(olo <= lo) and np.all(ohi >= hi) and not inside_out(scene, o) \
+                and _point_inside(scene, o, 0.5 * (lo + hi)):
+            return o
+    return None
+
+
+def _check_outward(scene, shapes) -> None:
+    """Every medium's shape faces outwards (:func:`inside_out`), but for a hollow (:func:`hollow_of`). volpath
+    takes a shape's ``interior`` on the side its normals point away from (entering: d . n < 0,
+    ``SurfaceInteraction::target_medium``); a shape whose normals point inwards has its interior medium
+    *outside* it: volpath's rays that leave it carry the medium away and come back black, and rcq's box test
+    drew the medium inside."""
     for shape in shapes:
-        box = shape.bbox()
-        lo, hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
-        radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
-        origin = 0.5 * (lo + hi) - 2.0 * radius * dirs
-        ray = mi.Ray3f(mi.Point3f(*origin.T.astype(np.float32)), mi.Vector3f(*dirs.T.astype(np.float32)))
-        ptr = mi.ShapePtr(shape)
-        sign = mi.Float(0.0)  # d . n at the first hit of this shape (0: not hit)
-        live = mi.Bool(True)
-        for _ in range(8):  # other shapes in front of it (a medium nested in another) are crossed
-            si = scene.ray_intersect(ray, live)
-            ours = live & si.is_valid() & (si.shape == ptr)
-            sign = dr.select(ours, dr.sign(dr.dot(si.n, ray.d)), sign)
-            live &= si.is_valid() & ~ours
-            if not dr.any(live):
-                break
-            ray = dr.select(live, si.spawn_ray(ray.d), ray)
-        signs = np.array(sign)
-        if (signs > 0).sum() > (signs < 0).sum():
+        if inside_out(scene, shape) and hollow_of(scene, shape, shapes) is None:
             raise SceneError(
                 f"the medium's shape {shape.id() or shape.class_name()!r} is inside out: its normals point "
                 "inwards (a to_world that mirrors, i.e. a negative scale or determinant, turns them in in "
@@ -473,23 +523,32 @@ _OPEN_SHAPES = {"Cylinder": "Mitsuba's cylinder has no caps", "Disk": "a disk bo
                 "Rectangle": "a rectangle bounds no inside"}
 
 
-def _open_edges(shape) -> int:
-    """How many edges of a mesh lie in one face only (0: closed), its vertices welded by position to 1e-6 of
-    its size (a ``cube`` repeats each corner once per face; an exporter repeats a UV seam's vertices, a
-    sphere's poles, with rounding noise such as 0.9 sin(2 pi) = -2e-16 for 0)."""
+def _mesh_edges(shape) -> tuple[int, int]:
+    """``(open, turned)`` of a mesh: how many of its edges lie in one face only (0: closed), and how many its
+    faces traverse more often in one direction than in the other (0: every face wound as its neighbours are;
+    a face wound the other way makes its three edges run twice the same way). Its vertices are welded by
+    position to 1e-6 of its size (a ``cube`` repeats each corner once per face; an exporter repeats a UV
+    seam's vertices, a sphere's poles, with rounding noise such as 0.9 sin(2 pi) = -2e-16 for 0). Each edge is
+    one int64 key (its two welded vertices), so that one 1-D ``np.unique`` finds both (0.58 s for the 82k faces
+    of an icosphere with 2-D rows and ``axis=0``, a tenth of that so)."""
     params = mi.traverse(shape)
     if "vertex_positions" not in params or "faces" not in params:
-        return 0
+        return 0, 0
     verts = np.array(params["vertex_positions"], dtype=np.float64).reshape(-1, 3)
     faces = np.array(params["faces"], dtype=np.int64).reshape(-1, 3)
     if verts.size == 0 or faces.size == 0:
-        return 0
+        return 0, 0
     size = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))
     cells = np.rint((verts - verts.min(axis=0)) / max(1e-6 * size, 1e-30)).astype(np.int64)
     weld = np.unique(cells, axis=0, return_inverse=True)[1].ravel()
-    edges = np.sort(weld[np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])], axis=1)
-    edges = edges[edges[:, 0] != edges[:, 1]]
-    return int((np.unique(edges, axis=0, return_counts=True)[1] == 1).sum()) if edges.size else 0
+    directed = weld[np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])]
+    directed = directed[directed[:, 0] != directed[:, 1]]
+    if not directed.size:
+        return 0, 0
+    lo, hi = directed.min(axis=1), directed.max(axis=1)
+    _, which, counts = np.unique(lo * (int(weld.max()) + 1) + hi, return_inverse=True, return_counts=True)
+    forward = np.where(directed[:, 0] < directed[:, 1], 1, -1)  # +1 one way along the edge, -1 the other
+    return int((counts == 1).sum()), int((np.bincount(which.ravel(), weights=forward) != 0).sum())
 
 
 def _check_closed(shapes) -> None:
@@ -500,13 +559,25 @@ def _check_closed(shapes) -> None:
         name = shape.class_name()
         why = _OPEN_SHAPES.get(name)
         if why is None and shape.is_mesh():
-            n = _open_edges(shape)
+            n, turned = _mesh_edges(shape)
             why = f"{n} of its edges lie in one face only" if n else None
+            if turned and not n:
+                # closed, but some faces wound against their neighbours: their normals point in, and volpath's
+                # rays leaving through them stay in the medium (d . n < 0: entering) and escape in it, black
+                # (review102: an icosphere with every 7th face turned, raycast 0.9239 against volpath 0.9052)
+                raise SceneError(
+                    f"the medium's shape {shape.id() or name!r} ({name}) has faces wound against their "
+                    f"neighbours ({turned} of its edges run the same way in both of their faces): those faces' "
+                    "normals point inwards, so volpath's rays leaving through them stay in the medium and escape "
+                    "in it, rendering black; wind every face counter-clockwise seen from outside (e.g. Blender's "
+                    "Mesh > Normals > Recalculate Outside, or trimesh.repair.fix_winding)")
         if why is not None:
             raise SceneError(
                 f"the medium's shape {shape.id() or name!r} ({name}) is not closed ({why}): volpath's rays "
                 "that leave its inside through the opening carry the medium away and render black; bound the "
-                "medium by a closed shape (a cube, a sphere, a closed obj/ply mesh, e.g. a cylinder with caps)")
+                "medium by a closed shape (a cube, a sphere, a closed obj/ply mesh, e.g. a cylinder with caps in "
+                "one mesh; each shape holding the medium must be closed on its own: a cylinder capped by disk "
+                "shapes is refused too)")
 
 
 def _check_instanced_media(scene, shapes) -> None:
@@ -518,8 +589,23 @@ def _check_instanced_media(scene, shapes) -> None:
         return
     ours = {sh.interior_medium().ptr for sh in shapes}
     params = mi.traverse(scene)
+    own = {sh.ptr for sh in scene.shapes()}
     for key in params.keys():
         node = params.properties[key][2]
+        if isinstance(node, mi.Shape) and node.ptr not in own and node.is_medium_transition():
+            # a shape of a shapegroup that bounds a medium by its exterior alone (a hollow in the scene's medium,
+            # placed by an instance): volpath's rays change medium there (si.shape is the group's shape, its
+            # target_medium), rcq's walks know the scene's own shapes only and filled it (review102: 0.8955
+            # against volpath's 0.9153, a bubble in a cube)
+            where = key.rsplit(".", 1)[0]
+            inner, outer = node.interior_medium(), node.exterior_medium()
+            names = [f"its {side} {m.id() or m.class_name()!r}" for side, m in (("interior", inner),
+                                                                                   ("exterior", outer)) if m]
+            raise SceneError(
+                f"the shape {where!r} lies in a shapegroup, placed by the instance(s) "
+                f"{', '.join(map(repr, sorted(instances)))}, and is a medium's boundary ({' and '.join(names)}): "
+                "raycast follows the media of the scene's own shapes, not instanced ones; put the shape in the "
+                "scene itself (its to_world the instance's to_world times its own) instead of in a shapegroup")
         if isinstance(node, mi.Medium) and node.class_name() in MEDIA and node.ptr not in ours:
             where = key.split(".interior_medium.")[0] if ".interior_medium." in key else key.rsplit(".", 1)[0]
             raise SceneError(
