@@ -1469,9 +1469,10 @@ _TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trig
 
 
 #: the tags :func:`_slice_headers` keeps: those of :data:`_TIME_TAGS`, Rescale Intercept and Rescale Slope,
-#: Rows, Columns and Pixel Spacing
+#: Rows, Columns and Pixel Spacing, Photometric Interpretation, Bits Stored, Pixel Representation, and Image
+#: Position (Patient) as written (its decimals: :func:`_position_rounding`)
 _HEADER_TAGS = tuple(t for t, _ in _TIME_TAGS) + ("0028|1052", "0028|1053", "0028|0010", "0028|0011", "0028|0030",
-                                                  "0028|0004", "0028|0101", "0028|0103")
+                                                  "0028|0004", "0028|0101", "0028|0103", "0020|0032")
 
 
 def _undo_monochrome1(scan: Scan, files, headers: dict | None) -> None:
@@ -1704,16 +1705,51 @@ def _series_label(files) -> str:
     return f"{desc or 'no description'}: {len(files)} slices, e.g. {os.path.basename(files[0])}"
 
 
-def _uneven(along) -> bool:
+def _position_rounding(texts) -> float:
+    """Half the last written digit's unit of the Image Position (Patient) values ``texts`` (the tags' strings,
+    ``"x\\y\\z"``), at the finest one written: how far rounding in the headers can have moved a coordinate
+    (0.005 mm for positions written to 0.01 mm, 5e-7 mm for a scanner's six decimals; a value written with
+    fewer digits, ``"0"`` or ``"2.5"``, is one whose digits beyond were 0). 0 where none parses."""
+    from decimal import Decimal, InvalidOperation
+
+    finest = None
+    for text in texts:
+        for part in str(text).split("\\"):
+            try:
+                exponent = Decimal(part.strip()).as_tuple().exponent
+            except (InvalidOperation, ValueError):
+                continue
+            if isinstance(exponent, int):
+                finest = exponent if finest is None else min(finest, exponent)
+    return 0.0 if finest is None else 0.5 * 10.0 ** finest
+
+
+def _uneven(along, rounding: float | None = None) -> bool:
     """Whether slice positions ``along`` their normal (mm, in order) stray from even spacing, the line through
-    the first and last (where ITK's series reader stacks them), by more than a fifth of the step: a slice
-    missing strays by a third of a step (3 slices) to half a step or more; positions rounded in the header
-    (0.625 mm slices at 0.62, 1.25, 1.88: steps of 0.62 and 0.63 mm; or to 0.1 mm) by about half the
-    rounding."""
+    the first and last (where ITK's series reader stacks them), by more than rounding in the headers
+    explains: ``rounding`` (:func:`_position_rounding`, mm a coordinate may be off) moves a position along
+    the normal by up to sqrt(3) times it, and the line through the ends by as much again, so by more than
+    2 sqrt(3) ``rounding``, or a hundredth of a step where that is less (floating-point noise in the
+    positions), and at most a fifth of a step (a slice missing strays by a third of a step, 3 slices, to half
+    a step or more). ``rounding`` None (not known: a multi-frame file's positions): a fifth of a step (0.625
+    mm slices written to 0.01 mm at 0.62, 1.25, 1.88 stray by about half the rounding)."""
+    along = np.asarray(along, dtype=np.float64)
+    return _stray(along) > _stray_allowed(along, rounding)
+
+
+def _stray(along) -> float:
+    """How far (mm) the farthest of positions ``along`` lies from the line through the first and last."""
     along = np.asarray(along, dtype=np.float64)
     step = (along[-1] - along[0]) / (len(along) - 1)
-    even = along[0] + step * np.arange(len(along))
-    return float(np.abs(along - even).max()) > 0.2 * abs(step)
+    return float(np.abs(along - (along[0] + step * np.arange(len(along)))).max())
+
+
+def _stray_allowed(along, rounding: float | None) -> float:
+    """:func:`_uneven`'s bound on :func:`_stray` (mm)."""
+    step = abs(float(along[-1] - along[0])) / (len(along) - 1)
+    if rounding is None:
+        return 0.2 * step
+    return min(0.2 * step, max(0.01 * step, 2.0 * np.sqrt(3.0) * rounding))
 
 
 def _check_slice_spacing(folder: str, files, headers: dict | None):
@@ -1735,12 +1771,22 @@ def _check_slice_spacing(folder: str, files, headers: dict | None):
         raise SceneError(f"DICOM series in {folder!r}: {where(int(np.argmin(steps)))} lie at the same position: "
                          "a slice repeated (or two series with one ID); remove the copies")
     worst = int(np.argmax(steps))
-    if _uneven(positions):
+    # the positions as written: rounding in them (0.01 mm, 0.1 mm) explains some unevenness, not more
+    rounding = _position_rounding(headers[f][2].get("0020|0032", "") for f in files)
+    if _uneven(positions, rounding):
+        # a step of 1.5 or more: a slice missing; less: the slices unequally spaced (before, up to a fifth of
+        # a step was read as even, the slices between the ends moved: 2.5, 2.5, 3 and 2.5 mm gaps read
+        # 2.625 mm apart, a slice moved by 0.25 mm)
+        missing = steps[worst] >= 1.5 * steps.min()
+        why = ("a slice missing or unreadable" if missing else
+               f"its slices unequally spaced, a slice {_stray(positions):.4g} mm ("
+               f"{100 * _stray(positions) / (abs(positions[-1] - positions[0]) / (len(files) - 1)):.2g} % of a "
+               "step) from where even spacing puts it, more than rounding in its positions explains")
+        moved = "every slice beyond would be misplaced" if missing else "the slices between the ends would be moved"
         raise SceneError(
             f"DICOM series in {folder!r}: its {len(files)} slices are not evenly spaced ({steps.min():.4g} mm "
-            f"apart, but {steps[worst]:.4g} mm between {where(worst)}): a slice missing or unreadable; stacked "
-            "evenly, every slice beyond would be misplaced. Complete the "
-            "series, or resample it to even spacing first")
+            f"apart, but {steps[worst]:.4g} mm between {where(worst)}): {why}; stacked evenly, {moved}. "
+            "Complete the series, or resample it to even spacing first")
     return np.array(where_at, dtype=np.float64)
 
 
