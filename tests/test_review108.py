@@ -5,6 +5,7 @@ voxel's position checked against the file's own physical coordinates, computed h
 definition (DICOM PS3.3 C.7.6.2.1.1, nibabel's qform/sform rule, the NRRD and MetaIO specifications), not
 through rcq."""
 
+import warnings
 
 import numpy as np
 import pytest
@@ -152,3 +153,103 @@ def test_a_dicom_series_of_unequal_slice_gaps_is_refused_not_misplaced(tmp_path)
         got = (scan.affine @ [0, 0, k, 1.0])[:3]
         np.testing.assert_allclose(got, _dicom_world(positions[k], row, col, ps, 0, 0), atol=0.1)
 
+
+# ---------------------------------------------------------------------------------------------------------
+# MetaImage: TransformMatrix and AnatomicalOrientation
+
+
+def _metaimage(path, matrix, orientation=None, *, offset=(10.0, -20.0, 30.0), spacing=(0.7, 0.8, 2.0)):
+    """A 6 x 5 x 4 int16 MetaImage as a hand-written or pipeline header has it: ``TransformMatrix`` row by row
+    (MetaIO: row k is index axis k's direction, LPS), the marker voxel (2, 1, 3) 700."""
+    vol = np.zeros((4, 5, 6), np.int16)
+    vol[MARKER[2], MARKER[1], MARKER[0]] = 700
+    head = (f"ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\n"
+            f"TransformMatrix = {' '.join(f'{v:g}' for v in np.ravel(matrix))}\n"
+            f"Offset = {' '.join(f'{v:g}' for v in offset)}\nElementSpacing = {' '.join(f'{v:g}' for v in spacing)}\n"
+            + (f"AnatomicalOrientation = {orientation}\n" if orientation else "")
+            + "DimSize = 6 5 4\nElementType = MET_SHORT\nElementDataFile = LOCAL\n")
+    path.write_bytes(head.encode() + vol.tobytes())
+    # MetaIO's physical point of index p: Offset + sum_k p_k * spacing_k * (row k of TransformMatrix), LPS
+    lps = np.asarray(offset) + (np.asarray(matrix, float) * np.asarray(spacing)[:, None]).T @ np.asarray(MARKER, float)
+    return LPS_TO_RAS @ lps
+
+
+@pytest.mark.parametrize(("matrix", "orientation", "warned"), [
+    (np.eye(3), "RAI", False),  # as ITK writes an identity direction: each axis named by the side it starts from
+    (np.eye(3), "LPS", False),  # the same axes named by the side they run to (some writers): not a contradiction
+    (np.eye(3), None, False),
+    ([[0, 1, 0], [-1, 0, 0], [0, 0, 1]], "ALI", False),  # x towards the posterior, y towards the right: ITK's ALI
+    (np.eye(3), "RAS", True),  # a hand-written header meaning RAS+: neither reading fits the identity matrix
+    ([[0, 1, 0], [-1, 0, 0], [0, 0, 1]], "RAI", True),  # the matrix rotated, its orientation left as before
+])
+def test_a_metaimage_whose_anatomical_orientation_contradicts_its_matrix_is_warned_of(tmp_path, matrix,
+                                                                                     orientation, warned):
+    """A researcher's pipeline writes a MetaImage by hand: ``TransformMatrix = 1 0 0 0 1 0 0 0 1`` with
+    ``AnatomicalOrientation = RAS`` (meaning RAS+), or turns the matrix 90 degrees and leaves the orientation
+    ``RAI``. ``read_scan(ct.mha)``: placed by the TransformMatrix, as ITK (and so 3D Slicer) places it, which
+    do not read AnatomicalOrientation: the marker where MetaIO's formula puts it. Before: the contradiction
+    passed silently (the scan upside down, or turned, if the orientation was the true one). Now a warning names
+    the file, both fields, the orientation its matrix has (ITK's 'RAI' / 'ALI') and what to correct; a header
+    that agrees, read either way (ITK's 'RAI', each axis named by the side it starts from, or 'LPS', by the
+    side it runs to), or has no AnatomicalOrientation, is read without one."""
+    from rcq.io.readers import read_scan
+
+    path = tmp_path / "ct.mha"
+    want = _metaimage(path, matrix, orientation)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scan = read_scan(str(path))
+    marker, world = _marker_world(scan)
+    assert marker == MARKER
+    np.testing.assert_allclose(world, want, atol=1e-9)
+    said = [str(w.message) for w in caught if "AnatomicalOrientation" in str(w.message)]
+    if not warned:
+        assert said == []
+        return
+    assert len(said) == 1, said
+    has = "RAI" if np.allclose(matrix, np.eye(3)) else "ALI"
+    assert str(path) in said[0] and f"'AnatomicalOrientation' is {orientation!r}" in said[0], said[0]
+    assert "'TransformMatrix'" in said[0] and f"ITK names {has!r}" in said[0] and "correct" in said[0], said[0]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# NRRD without a world space: the axes' own extent
+
+
+@pytest.mark.parametrize(("centerings", "extra", "want_spacing", "want_first"), [
+    # NRRD's definition (teem's NRRD_SPACING): a cell-centred axis's spacing is (max - min) / size, its first
+    # sample's centre min + spacing / 2; a node-centred one's (max - min) / (size - 1), its first at min;
+    # an axis of no centering is cell-centred (teem's nrrdDefaultCenter)
+    ("cell cell cell", "", [12 / 6, 10 / 5, 8 / 4], [11.0, 21.0, 31.0]),
+    ("node node node", "", [12 / 5, 10 / 4, 8 / 3], [10.0, 20.0, 30.0]),
+    (None, "", [2.0, 2.0, 2.0], [11.0, 21.0, 31.0]),
+    ("cell node cell", "spacings: nan 2.5 nan\n", [2.0, 2.5, 2.0], [11.0, 20.0, 31.0]),  # a spacing given: kept
+])
+def test_a_nrrd_placed_by_its_axis_mins_and_maxs_has_their_spacing(tmp_path, centerings, extra, want_spacing,
+                                                                    want_first):
+    """teem's ``unu axinfo -mm`` (and other NRRD writers without a world space) give each axis's extent as
+    ``axis mins: 10 20 30`` and ``axis maxs: 22 30 38`` instead of ``spacings``; ``read_scan(ct.nrrd)``, a 6 x
+    5 x 4 grid. Before: read at 1 mm along every axis (ITK's reader places the first sample by the extent,
+    11 mm for a cell-centred x, but derives no spacing from it), silently: the marker voxel (2, 1, 3) of a
+    cell-centred file at LPS (13, 22, 34) instead of (15, 23, 37), the scan half its size. Now each axis
+    without a spacing has the one its extent gives, as NRRD defines it (cell: 12 mm / 6 = 2 mm; node: 12 mm
+    / 5 = 2.4 mm), and no warning that it is read as 1 mm; a ``spacings`` value given is kept."""
+    from rcq.io.readers import read_scan
+
+    vol = np.zeros((4, 5, 6), np.int16)
+    vol[MARKER[2], MARKER[1], MARKER[0]] = 700
+    head = ("NRRD0004\ntype: short\ndimension: 3\nsizes: 6 5 4\n"
+            + (f"centerings: {centerings}\n" if centerings else "")
+            + f"axis mins: 10 20 30\naxis maxs: 22 30 38\n{extra}endian: little\nencoding: raw\n\n")
+    path = tmp_path / "ct.nrrd"
+    path.write_bytes(head.encode() + vol.tobytes())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scan = read_scan(str(path))
+    assert not [w for w in caught if "1 mm" in str(w.message)], [str(w.message) for w in caught]
+    np.testing.assert_allclose(scan.spacing, want_spacing, rtol=1e-12)
+    marker, world = _marker_world(scan)
+    assert marker == MARKER
+    # no world space: world axis k is index axis k, taken as LPS (as ITK takes it)
+    want = LPS_TO_RAS @ (np.asarray(want_first) + np.asarray(want_spacing) * np.asarray(MARKER, float))
+    np.testing.assert_allclose(world, want, atol=1e-9)

@@ -698,7 +698,8 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
             fields, _ = _nrrd_header(fh.read(1 << 16))
     except OSError:
         return scan
-    _warn_nrrd_unknown_spacing(path, fields)
+    scan, extent = _nrrd_extent_spacing(scan, path, fields)
+    _warn_nrrd_unknown_spacing(path, fields, extent)
     _warn_nrrd_space(path, fields)
     # a patient space with time (right-anterior-superior-time, ...: a 4D world, time its 4th axis): ITK's
     # reader ignores the space there and takes the axes as LPS (measured, SimpleITK 2.5: a RAS-time file's
@@ -774,9 +775,111 @@ def _warn_nrrd_space(path: str, fields: dict) -> None:
                   "NRRD's patient spaces) in the header", stacklevel=3)
 
 
-def _warn_nrrd_unknown_spacing(path: str, fields: dict) -> None:
+#: MetaIO's AnatomicalOrientation letters, as ITK writes them: the side an index axis starts from, by the LPS
+#: axis it runs along and the sign of its step there (ITK's identity direction: 'RAI'); the words: where it runs to
+_META_FROM = {(0, 1): "R", (0, -1): "L", (1, 1): "A", (1, -1): "P", (2, 1): "I", (2, -1): "S"}
+_META_OPPOSITE = {"R": "L", "L": "R", "A": "P", "P": "A", "I": "S", "S": "I"}
+_TOWARDS = {"R": "left", "L": "right", "A": "posterior", "P": "anterior", "I": "superior", "S": "inferior"}
+
+
+def _warn_meta_orientation(path: str, scan: Scan) -> None:
+    """Say that a MetaImage's ``AnatomicalOrientation`` contradicts its ``TransformMatrix``, which places it
+    (ITK's MetaImage reader, and so 3D Slicer's, does not read AnatomicalOrientation: measured, SimpleITK 2.5,
+    the direction the same for RAI, LPS, RAS beside one matrix): a hand-written ``RAS`` (meaning RAS+) beside
+    an identity matrix, or a matrix turned and its orientation left. Either reading of the letters agrees:
+    ITK's (each axis named by the side it starts from, 'RAI' for the identity) or the side each runs to
+    ('LPS'); neither: warned, naming both fields and the orientation the matrix has."""
+    import warnings
+
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return
+    fields = {}
+    for line in head.split(b"\n"):
+        key, sep, value = line.decode("latin-1").partition("=")
+        if sep:
+            fields[key.strip().lower()] = (key.strip(), value.strip())
+            if key.strip().lower() == "elementdatafile":
+                break
+    if "anatomicalorientation" not in fields:
+        return
+    name, said = fields["anatomicalorientation"]
+    letters = said.upper()[:3]
+    if len(letters) != 3 or any(c not in _META_OPPOSITE for c in letters):
+        return  # '???' (MetaIO's unknown) or another word: nothing to compare
+    lps = LPS_TO_RAS @ scan.direction  # its own inverse
+    has = ""
+    for c in range(3):
+        a = int(np.argmax(np.abs(lps[:, c])))
+        has += _META_FROM[(a, 1 if lps[a, c] > 0 else -1)]
+    if letters in (has, "".join(_META_OPPOSITE[c] for c in has)):
+        return
+    matrix = fields.get("transformmatrix", fields.get("rotation", fields.get("orientation", ("TransformMatrix", ""))))
+    runs = f"x pointing to the patient's {_TOWARDS[has[0]]}, y {_TOWARDS[has[1]]}, z {_TOWARDS[has[2]]}"
+    warnings.warn(f"scan {path!r}: its header's {name!r} is {said!r}, which its {matrix[0]!r} "
+                  f"({matrix[1] or 'left out: the identity'}) contradicts: the matrix's axes are those ITK names "
+                  f"{has!r} ({runs}); placed by the matrix, as ITK and 3D Slicer place it (they do not read "
+                  f"{name!r}). If the axes run as {said!r} says, correct the {matrix[0]!r} (row k: index axis k's "
+                  f"direction, LPS); else write {name} = {has}", stacklevel=3)
+
+
+def _nrrd_image_axes(fields: dict, count: int) -> list | None:
+    """The NRRD axes (of ``count`` values a per-axis field holds) that ITK makes the image's x, y, z: those
+    of a domain kind (not a vector's or a list's), the first three; all three of three where ``kinds`` is not
+    given; None where which they are is not said."""
+    kinds = fields.get("kinds", "").split()
+    if len(kinds) == count:
+        return [k for k in range(count) if kinds[k].lower() in ("domain", "space", "time")][:3]
+    return [0, 1, 2] if count == 3 else None
+
+
+def _nrrd_extent_spacing(scan: Scan, path: str, fields: dict) -> tuple[Scan, set]:
+    """``scan`` with the spacing a NRRD without a world space gives by its axes' extent where it gives no
+    ``spacings`` (absent, or nan): ``axis mins`` and ``axis maxs``, as teem's ``unu axinfo -mm`` writes them.
+    NRRD's definition (teem's NRRD_SPACING): (max - min) / size for a cell-centred axis (``centerings``; no
+    centering is cell, teem's default), (max - min) / (size - 1) for a node-centred one. ITK's reader places
+    the first sample by the extent (min + half a cell, or min) but reads such an axis at 1 mm (measured,
+    SimpleITK 2.5: a 6-voxel axis from 10 to 22 mm read 1 mm apart, not 2). Returns the scan and the image
+    axes (0, 1, 2) so given their spacing."""
+    if any(k in fields for k in ("space", "space dimension", "space directions")) \
+            or "axis mins" not in fields or "axis maxs" not in fields:
+        return scan, set()
+
+    def numbers(key):
+        out = []
+        for tok in fields.get(key, "").split():
+            try:
+                out.append(float(tok))
+            except ValueError:
+                out.append(float("nan"))
+        return out
+
+    lo, hi, sizes = numbers("axis mins"), numbers("axis maxs"), numbers("sizes")
+    spacings = numbers("spacings") if "spacings" in fields else [float("nan")] * len(sizes)
+    centers = fields.get("centerings", "").split() or ["???"] * len(sizes)
+    if not (len(lo) == len(hi) == len(sizes) == len(spacings) == len(centers)):
+        return scan, set()
+    axes = _nrrd_image_axes(fields, len(sizes))
+    if axes is None or len(axes) != 3:
+        return scan, set()
+    affine, given = scan.affine.copy(), set()
+    for a, k in enumerate(axes):
+        node = centers[k].lower() == "node"
+        n = sizes[k] - 1 if node else sizes[k]
+        if np.isfinite(spacings[k]) or not (np.isfinite(lo[k]) and np.isfinite(hi[k])) or n < 1 or hi[k] == lo[k]:
+            continue
+        # no space: world axis a is index axis a (LPS, as ITK takes it); the origin is ITK's, already placed so
+        affine[:3, a] = LPS_TO_RAS[:, a] * ((hi[k] - lo[k]) / n)
+        given.add(a)
+    return (_with_affine(scan, affine) if given else scan), given
+
+
+def _warn_nrrd_unknown_spacing(path: str, fields: dict, extent: set = frozenset()) -> None:
     """Say which of a NRRD's spatial axes have no spacing (``spacings: 0.7 nan 2.5``, or ``none`` for a
-    domain axis in ``space directions``): ITK reads them as 1 mm, silently."""
+    domain axis in ``space directions``): ITK reads them as 1 mm, silently. ``extent``: the image axes whose
+    spacing ``axis mins`` and ``axis maxs`` gave (:func:`_nrrd_extent_spacing`), not said."""
     import warnings
 
     key = "space directions" if "space directions" in fields else "spacings" if "spacings" in fields else None
@@ -790,7 +893,7 @@ def _warn_nrrd_unknown_spacing(path: str, fields: dict) -> None:
         axes = [0, 1, 2]
     else:
         return  # which axis is a vector's (its 'none' and nan expected) the header does not say
-    unknown = [a for a, k in enumerate(axes) if values[k].strip().lower() in ("nan", "none")]
+    unknown = [a for a, k in enumerate(axes) if values[k].strip().lower() in ("nan", "none") and a not in extent]
     if unknown:
         names = ", ".join("xyz"[a] for a in unknown)
         warnings.warn(f"scan {path!r}: its header's {key} give no spacing along {names} ({fields[key]!r}): read as "
@@ -2190,6 +2293,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                         direction=LPS_TO_RAS @ d[:3, :3])
         if low.endswith((".nrrd", ".nhdr")):
             scan = _nrrd_in_mm(scan, path)
+        if low.endswith((".mha", ".mhd")):
+            _warn_meta_orientation(path, scan)
         if low.endswith(NIFTI_EXTENSIONS):
             if affine is not None:
                 scan = _with_affine(scan, affine)
