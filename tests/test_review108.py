@@ -253,3 +253,69 @@ def test_a_nrrd_placed_by_its_axis_mins_and_maxs_has_their_spacing(tmp_path, cen
     # no world space: world axis k is index axis k, taken as LPS (as ITK takes it)
     want = LPS_TO_RAS @ (np.asarray(want_first) + np.asarray(want_spacing) * np.asarray(MARKER, float))
     np.testing.assert_allclose(world, want, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# a detached header naming one file a slice
+
+
+def _slices(folder, count=4):
+    """``count`` slice files sl0.raw ... of 6 x 5 int16 voxels (60 bytes each), slice k holding 100 k + its
+    index within the slice."""
+    for k in range(count):
+        (folder / f"sl{k}.raw").write_bytes((100 * k + np.arange(30, dtype="<i2")).tobytes())
+
+
+_MHD = ("ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\nDimSize = 6 5 4\n"
+        "ElementType = MET_SHORT\nElementDataFile = ")
+_NHDR = "NRRD0004\ntype: short\ndimension: 3\nsizes: 6 5 4\nendian: little\nencoding: raw\ndata file: "
+
+
+@pytest.mark.parametrize(("name", "header", "said"), [
+    # MetaIO read these silently, the missing slice as zeros, the extra file left out
+    ("a.mhd", _MHD + "LIST\nsl0.raw\nsl1.raw\nsl2.raw\n",
+     r"'ElementDataFile' \(LIST\) names 3 data files, but its DimSize \(6 5 4\) needs 4, one for each 6x5 "
+     r"slice: .*one file a slice"),
+    ("b.mhd", _MHD + "LIST\nsl0.raw\nsl1.raw\nsl2.raw\nsl3.raw\nsl3.raw\n",
+     r"'ElementDataFile' \(LIST\) names 5 data files, but its DimSize \(6 5 4\) needs 4"),
+    ("c.mhd", _MHD + "sl%d.raw 0 2 1\n", r"'ElementDataFile' \(sl%d.raw 0 2 1\) names 3 data files, but its "
+                                          r"DimSize \(6 5 4\) needs 4"),
+    # NrrdIO refused these as "[nrrd] _nrrdDataFNCheck: expected 4 filenames (of 2-D pieces) but got 3"
+    ("d.nhdr", _NHDR + "LIST\nsl0.raw\nsl1.raw\nsl2.raw\n",
+     r"'data file' \(LIST\) names 3 data files, but its sizes \(6 5 4\) need 4"),
+    ("e.nhdr", _NHDR + "sl%d.raw 0 2 1\n", r"'data file' \(sl%d.raw 0 2 1\) names 3 data files, but its sizes "
+                                           r"\(6 5 4\) need 4"),
+    # one slice file cut short: was "its header describes 6x5x4 voxels (240 bytes) but they could not be read
+    # ... (ITK: Reason: No such file or directory)" (and MetaIO's "ideal = 60 : actual = 40" on stderr)
+    ("f.mhd", _MHD + "LIST\nsl0.raw\nsl1.raw\nshort.raw\nsl3.raw\n",
+     r"'short\.raw' holds 40 bytes, but each of its 4 data files must hold one 6x5 slice, 60 bytes"),
+    ("g.nhdr", _NHDR + "LIST\nsl0.raw\nsl1.raw\nshort.raw\nsl3.raw\n",
+     r"'short\.raw' holds 40 bytes, but each of its 4 data files must hold one 6x5 slice, 60 bytes"),
+])
+def test_a_header_naming_the_wrong_number_of_slice_files_is_refused_saying_so(tmp_path, capfd, name, header,
+                                                                              said):
+    """A microscopist's stack saved a slice a file, with a MetaImage or NRRD header listing them
+    (``ElementDataFile = LIST`` / ``data file: LIST``, or a pattern ``sl%d.raw 0 2 1``), one slice left out
+    of the list (or listed twice, or one file cut short); ``read_scan(header)``. Before: the MetaImage read,
+    its last slice all zeros (3 files for 4 slices) or the extra file left out, silently; the NRRD refused as
+    "[nrrd] _nrrdDataFNCheck: expected 4 filenames (of 2-D pieces) but got 3", a short file as "could not be
+    read ... (ITK: Reason: No such file or directory)". Now refused before ITK reads, naming the header, its
+    field, how many files it names and how many its sizes need (one a slice), or the short file and its
+    bytes; the four-file list (and the pattern 0 to 3) still read, slice 3 holding 300 to 329."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    _slices(tmp_path)
+    (tmp_path / "short.raw").write_bytes(b"\0" * 40)
+    (tmp_path / name).write_text(header)
+    capfd.readouterr()
+    with pytest.raises(SceneError, match=said) as caught:
+        read_scan(str(tmp_path / name))
+    assert str(tmp_path / name) in str(caught.value)
+    assert "ideal" not in capfd.readouterr().err
+    mhd = name.endswith(".mhd")
+    listed = "LIST\n" + "".join(f"sl{k}.raw\n" for k in range(4))
+    for ok, tail in (("ok_list", listed), ("ok_pattern", "sl%d.raw 0 3 1\n")):
+        (tmp_path / (ok + name[-5:])).write_text((_MHD if mhd else _NHDR) + tail)
+        scan = read_scan(str(tmp_path / (ok + name[-5:])))
+        np.testing.assert_array_equal(scan.data[3].ravel(), 300 + np.arange(30))

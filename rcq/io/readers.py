@@ -2032,6 +2032,80 @@ def _check_data_file(path: str) -> None:
         raise SceneError(f"scan {path!r} names {len(names)} data files ({name.split()[0]}), of which "
                          f"{len(missing)} {verb} not exist in {folder!r}: {listed}; put them beside the header or "
                          "correct the header's file names")
+    if len(names) > 1 or name.upper().startswith("LIST") or "%" in name:
+        _check_piece_files(path, head, name, where)
+
+
+def _check_piece_files(path: str, head: bytes, name: str, where: list) -> None:
+    """Refuse a detached header naming one data file a piece (``LIST`` or a pattern) whose count is not the
+    one its sizes need: a file a slice (NRRD's and MetaIO's default, a piece of one dimension fewer than the
+    image), or a file a piece of the dimension ``LIST N`` (NRRD) / ``LIST ND`` (MetaIO) or a pattern's fifth
+    number gives; or, uncompressed without skips, a piece file not of one piece's bytes. MetaIO read 3 files
+    for 4 slices silently, its last slice zeros (measured, SimpleITK 2.5), and a fifth file left out; NrrdIO
+    refused as "_nrrdDataFNCheck: expected 4 filenames (of 2-D pieces) but got 3", a short file as "No such
+    file or directory". ``where``: the files' paths, in order."""
+    import SimpleITK as sitk
+
+    nrrd = path.lower().endswith(".nhdr")
+    if nrrd:
+        fields, _ = _nrrd_header(head)
+        field, size_field, dim_field = "data file", "sizes", "dimension"
+        plain = fields.get("encoding", "").lower() == "raw" and not any(
+            k in fields for k in ("byte skip", "byteskip", "line skip", "lineskip"))
+    else:
+        fields = {}
+        for line in head.split(b"\n"):
+            key, sep, value = line.decode("utf-8", "replace").partition("=")
+            if sep:
+                fields[key.strip().lower()] = value.strip()
+                if key.strip().lower() == "elementdatafile":
+                    break
+        field, size_field, dim_field = "ElementDataFile", "DimSize", "NDims"
+        plain = fields.get("compresseddata", "false").lower() != "true" and \
+            int(fields.get("headersize", "0") or 0) == 0
+    try:
+        sizes = [int(v) for v in fields.get(size_field.lower(), "").split()]
+        dim = int(fields.get(dim_field.lower(), len(sizes)))
+    except ValueError:
+        return  # ITK's to refuse, and _check_geometry_numbers's
+    toks = name.split()
+    sub = toks[1] if toks[0].upper() == "LIST" and len(toks) > 1 else toks[4] if "%" in name and len(toks) > 4 \
+        else None
+    try:
+        sub = dim - 1 if sub is None else int(sub.upper().rstrip("D"))
+    except ValueError:
+        return
+    if len(sizes) != dim or not 1 <= sub <= dim or dim < 2:
+        return
+    need = int(np.prod(sizes[sub:]))
+    piece = "x".join(map(str, sizes[:sub]))
+    what = "slice" if sub == dim - 1 else f"{sub}D piece"
+    shown = name if toks[0].upper() != "LIST" else "LIST"
+    verb = "need" if nrrd else "needs"
+    if len(where) != need:
+        raise SceneError(f"scan {path!r}: its header's {field!r} ({shown}) names {len(where)} data files, but its "
+                         f"{size_field} ({' '.join(map(str, sizes))}) {verb} {need}, one for each {piece} {what}: "
+                         f"list one file a {what} ({'one left out?' if len(where) < need else 'one named twice?'}), or "
+                         f"correct the header's {size_field}")
+    if not plain:
+        return
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(path)
+    try:
+        reader.ReadImageInformation()
+    except RuntimeError:
+        return
+    total = _voxel_bytes(reader.GetSize(), reader.GetNumberOfComponents(), reader.GetPixelID())
+    if reader.GetDimension() != dim or total % need:
+        return
+    each = total // need
+    wrong = [w for w in where if os.path.getsize(w) != each]
+    if wrong:
+        have = os.path.getsize(wrong[0])
+        raise SceneError(f"scan {path!r}: its data file {os.path.basename(wrong[0])!r} holds {have} bytes, but each "
+                         f"of its {need} data files must hold one {piece} {what}, {each} bytes"
+                         f"{f' ({len(wrong)} files do not)' if len(wrong) > 1 else ''}: the file is "
+                         f"{'truncated' if have < each else 'not one ' + what}; replace it, or correct the header")
 
 
 #: header fields placing a scan (MetaIO reads Offset, Origin and Position as one, so too the matrices)
