@@ -319,3 +319,96 @@ def test_a_header_naming_the_wrong_number_of_slice_files_is_refused_saying_so(tm
         (tmp_path / (ok + name[-5:])).write_text((_MHD if mhd else _NHDR) + tail)
         scan = read_scan(str(tmp_path / (ok + name[-5:])))
         np.testing.assert_array_equal(scan.data[3].ravel(), 300 + np.arange(30))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# NIfTI: qform and sform both set, and disagreeing
+
+
+def _quatern_affine(h):
+    """The qform of NIfTI-1's header ``h`` by the standard's own formula (nifti1.h, method 2): quaternion
+    (a, b, c, d), a = sqrt(1 - b^2 - c^2 - d^2); the z spacing times qfac = pixdim[0] (0 read as 1); offset
+    qoffset_x, y, z."""
+    b, c, d = (float(h[k]) for k in ("quatern_b", "quatern_c", "quatern_d"))
+    a = np.sqrt(max(0.0, 1.0 - b * b - c * c - d * d))
+    r = np.array([[a * a + b * b - c * c - d * d, 2 * (b * c - a * d), 2 * (b * d + a * c)],
+                  [2 * (b * c + a * d), a * a + c * c - b * b - d * d, 2 * (c * d - a * b)],
+                  [2 * (b * d - a * c), 2 * (c * d + a * b), a * a + d * d - c * c - b * b]])
+    pix = np.asarray(h["pixdim"], dtype=np.float64)
+    qfac = -1.0 if pix[0] < 0 else 1.0
+    out = np.eye(4)
+    out[:3, :3] = r @ np.diag([pix[1], pix[2], qfac * pix[3]])
+    out[:3, 3] = [float(h[k]) for k in ("qoffset_x", "qoffset_y", "qoffset_z")]
+    return out
+
+
+@pytest.mark.parametrize(("qcode", "scode", "frames"), [(1, 2, 0), (2, 1, 0), (1, 0, 0), (0, 1, 0), (4, 3, 0),
+                                                        (1, 2, 1), (1, 0, 3)])
+def test_a_nifti_with_a_qform_and_an_sform_that_disagree_is_placed_by_nibabels_rule(tmp_path, qcode, scode, frames):
+    """An fMRI pipeline's output (FSL, SPM, ANTs) with the qform turned one way about z (a mirrored z: qfac
+    -1) and the sform another about x, both codes set; a 4D file of one volume (dim[4] = 1) or of three
+    (``volume=2``). ``read_scan(f.nii)``: placed by the sform where its code is set, else by the qform,
+    nibabel's rule (``get_best_affine``), the marker voxel (2, 1, 3) where the header's srow or quaternion
+    puts it, computed here by NIfTI-1's formulas; values as stored (volume 2 holds 3 x 500). This was right
+    before this review (ITK's own reader, which takes the qform where the sform's code is not 'scanner', is
+    corrected by rcq) and is kept."""
+    nib = pytest.importorskip("nibabel")
+    from rcq.io.readers import read_scan
+
+    data = np.zeros((6, 5, 4) + ((frames,) if frames else ()), np.int16)
+    data[2, 1, 3] = 500 * (1 + np.arange(frames)) if frames else 500
+    t, u = 0.3, -0.5
+    q = np.eye(4)
+    q[:3, :3] = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]]) @ np.diag([0.8, 0.9, -1.5])
+    q[:3, 3] = [10, -20, 30]
+    sf = np.eye(4)
+    sf[:3, :3] = np.array([[1, 0, 0], [0, np.cos(u), -np.sin(u)], [0, np.sin(u), np.cos(u)]]) @ np.diag([0.8, 0.9, 1.5])
+    sf[:3, 3] = [-5, 7, 2]
+    img = nib.Nifti1Image(data, None)
+    img.header.set_qform(q, code=qcode)
+    img.header.set_sform(sf, code=scode)
+    path = tmp_path / "f.nii"
+    nib.save(img, str(path))
+    h = nib.load(str(path)).header
+    assert float(h["pixdim"][0]) == -1.0  # the mirrored z is the qform's qfac
+    srow = np.vstack([h["srow_x"], h["srow_y"], h["srow_z"], [0, 0, 0, 1]]).astype(np.float64)
+    want = srow if h["sform_code"] > 0 else _quatern_affine(h)
+    scan = read_scan(str(path), volume=2 if frames == 3 else None)
+    marker, world = _marker_world(scan)
+    assert marker == (2, 1, 3)
+    np.testing.assert_allclose(world, (want @ [2, 1, 3, 1.0])[:3], atol=1e-4)
+    assert float(scan.data.max()) == (1500 if frames == 3 else 500)
+
+
+@pytest.mark.parametrize(("space", "to_ras", "data_file"), [
+    ("left-posterior-superior", LPS_TO_RAS, None),
+    ("right-anterior-superior", np.eye(3), None),
+    ("left-posterior-superior", LPS_TO_RAS, "LIST"),
+])
+def test_a_nrrd_of_sheared_space_directions_is_placed_as_its_header_says(tmp_path, space, to_ras, data_file):
+    """A NRRD (Slicer's or teem's) whose ``space directions`` are not orthogonal (a resampled oblique
+    acquisition: (0.8,0.1,0) (0.3,0.9,0) (0,0.2,1.5)), its ``space origin`` (10,-20,30) and ``centerings:
+    cell cell cell``, attached or as a ``data file: LIST`` of slices. ``read_scan``: the marker voxel (2, 1,
+    3) at origin + 2 d_x + 1 d_y + 3 d_z in the header's space (NRRD's definition: the origin is the first
+    sample's centre, whatever the centering), turned to RAS. This was right before this review and is kept."""
+    from rcq.io.readers import read_scan
+
+    dirs = np.array([[0.8, 0.1, 0.0], [0.3, 0.9, 0.0], [0.0, 0.2, 1.5]])  # row k: axis k's step
+    origin = np.array([10.0, -20.0, 30.0])
+    vol = np.zeros((4, 5, 6), np.int16)
+    vol[MARKER[2], MARKER[1], MARKER[0]] = 700
+    sd = " ".join("(" + ",".join(f"{v:g}" for v in d) + ")" for d in dirs)
+    head = (f"NRRD0004\ntype: short\ndimension: 3\nspace: {space}\nsizes: 6 5 4\nspace directions: {sd}\n"
+            f"centerings: cell cell cell\nendian: little\nencoding: raw\nspace origin: (10,-20,30)\n")
+    if data_file:
+        for k in range(4):
+            (tmp_path / f"sl{k}.raw").write_bytes(vol[k].tobytes())
+        path = tmp_path / "ct.nhdr"
+        path.write_text(head + "data file: LIST\n" + "".join(f"sl{k}.raw\n" for k in range(4)))
+    else:
+        path = tmp_path / "ct.nrrd"
+        path.write_bytes(head.encode() + b"\n" + vol.tobytes())
+    scan = read_scan(str(path))
+    marker, world = _marker_world(scan)
+    assert marker == MARKER
+    np.testing.assert_allclose(world, to_ras @ (origin + dirs.T @ np.asarray(MARKER, float)), atol=1e-9)
