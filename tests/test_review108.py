@@ -412,3 +412,24 @@ def test_a_nrrd_of_sheared_space_directions_is_placed_as_its_header_says(tmp_pat
     marker, world = _marker_world(scan)
     assert marker == MARKER
     np.testing.assert_allclose(world, to_ras @ (origin + dirs.T @ np.asarray(MARKER, float)), atol=1e-9)
+
+
+def test_an_enhanced_multiframe_ct_of_unequal_frame_gaps_is_refused_not_misplaced(tmp_path):
+    """The same unequal gaps (2.5, 2.5, 3 and 2.5 mm) in one Enhanced CT file, each frame's Plane Position
+    (Patient) written as pydicom writes a float (``8.0``), as a scanner's multi-frame export holds them:
+    ``read_scan(ct.dcm)``. Before: read 2.625 mm apart, frame 3 moved by 0.25 mm, silently (a fifth of a
+    step, 0.525 mm, allowed). Now refused as the series is, naming the file, the frames around the widest gap
+    and how far a frame would move (0.25 mm); the same file at even 2.5 mm steps still read, 2.5 mm apart."""
+    pytest.importorskip("pydicom")
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+    from tests.test_review33 import _enhanced
+
+    stored = np.stack([np.full((4, 6), 10 * k, np.int16) for k in range(5)])
+    path = _enhanced(tmp_path / "ct.dcm", stored, positions=[(0.0, 0.0, z) for z in (0.0, 2.5, 5.0, 8.0, 10.5)])
+    with pytest.raises(SceneError, match=r"'[^']*ct\.dcm'.* 5 frames are not evenly spaced \(2\.5 mm apart, but 3 mm "
+                                         r"between frames 3 and 4, in position order\): its frames unequally "
+                                         r"spaced, a frame 0\.25 mm .*Resample"):
+        read_scan(str(path))
+    even = _enhanced(tmp_path / "even.dcm", stored, positions=[(0.0, 0.0, 2.5 * k) for k in range(5)])
+    assert read_scan(str(even)).spacing[2] == pytest.approx(2.5)

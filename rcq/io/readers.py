@@ -1262,23 +1262,27 @@ def _functional_groups(file: str) -> dict | None:
     tags = {"intercept": b"\x28\x00\x52\x10", "slope": b"\x28\x00\x53\x10", "position": b"\x20\x00\x32\x00",
             "orientation": b"\x20\x00\x37\x00", "pixel_spacing": b"\x28\x00\x30\x00"}
 
-    def values(tag: bytes, region: bytes) -> list:
+    def values(tag: bytes, region: bytes, text: bool = False) -> list:
         out = []
         for m in re.finditer(re.escape(tag) + (b"(....)" if implicit else b"DS(..)"), region, re.S):
             n = int.from_bytes(m.group(1), "little")
             if n > 256:
                 continue
+            raw = region[m.end():m.end() + n].strip(b" \x00")
             try:
-                v = [float(x) for x in region[m.end():m.end() + n].strip(b" \x00").split(b"\\")]
+                v = [float(x) for x in raw.split(b"\\")]
             except ValueError:
                 continue
             if all(np.isfinite(v)):
-                out.append(v)
+                out.append(raw.decode("latin-1") if text else v)
         return out
 
     regions = {"shared": head[shared:per] if 0 <= shared < per else head[shared:] if shared >= 0 else b"",
                "per": head[per:shared] if 0 <= per < shared else head[per:] if per >= 0 else b""}
-    return {where: {name: values(tag, region) for name, tag in tags.items()} for where, region in regions.items()}
+    # the positions as written too: their rounding (:func:`_position_rounding`) bounds how uneven they may be
+    return {where: {**{name: values(tag, region) for name, tag in tags.items()},
+                    "position_text": values(tags["position"], region, text=True)}
+            for where, region in regions.items()}
 
 
 def _frame_values(groups: dict, name: str, frames: int) -> list | None:
@@ -1336,12 +1340,16 @@ def _frame_geometry(scan: Scan, groups: dict, file: str) -> tuple[Scan, list]:
         pos, along, data = pos[order], along[order], scan.data[order]
         steps = np.abs(np.diff(along))
     worst = int(np.argmax(steps))
-    if _uneven(along):
+    texts = _frame_values(groups, "position_text", frames)
+    if _uneven(along, None if texts is None else _position_rounding(texts)):
         which = f"frames {order[worst] + 1} and {order[worst + 1] + 1}"
+        why = ("a frame missing; stacked evenly, every frame beyond would be misplaced" if steps[worst] >= 1.5
+               * steps.min() else f"its frames unequally spaced, a frame {_stray(along):.4g} mm from where even "
+               "spacing puts it, more than rounding in its positions explains; stacked evenly, the frames between "
+               "the ends would be moved")
         raise SceneError(f"DICOM file {file!r}: its {frames} frames are not evenly spaced ({steps.min():.4g} mm "
-                         f"apart, but {steps[worst]:.4g} mm between {which}, in position order): a frame missing; "
-                         "stacked evenly, every frame beyond would be misplaced. Resample it to even spacing "
-                         "first")
+                         f"apart, but {steps[worst]:.4g} mm between {which}, in position order): {why}. Resample "
+                         "it to even spacing first")
     step = (pos[-1] - pos[0]) / (frames - 1)
     direction = LPS_TO_RAS @ np.column_stack([row, col, step / np.linalg.norm(step)])
     sp = np.array([spacing[0][1], spacing[0][0], np.linalg.norm(step)])  # Pixel Spacing: rows' (y), columns' (x)
