@@ -49,6 +49,55 @@ _MAGIC = ((b"II*\x00", "a TIFF image", _TIFF, (".tif", ".tiff")),
           (b"VOL\x03", "a Mitsuba .vol grid", "name it .vol", (".vol",)))
 
 
+#: ImageJ's units (its TIFF description's ``unit=``), in mm
+_IMAGEJ_MM = {"micron": 1e-3, "um": 1e-3, "\u00b5m": 1e-3, "\\u00b5m": 1e-3, "nm": 1e-6, "mm": 1.0, "cm": 10.0,
+              "m": 1000.0, "meter": 1000.0, "inch": 25.4}
+
+
+def _tiff_hint(path: str) -> str:
+    """``"; it is a TIFF stack of N pages of WxH pixels ...: ..."``: what a TIFF given as a scan holds, the pixel
+    size its resolution tags give in mm (XResolution, YResolution (282, 283) in pixels per ResolutionUnit
+    (296): 2 inch, 3 cm; 1, none, with ImageJ's description ``unit=micron``: pixels per that unit) and its
+    slices' spacing where ImageJ's ``spacing=`` gives it, and the commands that save it as .npy and render it
+    at that spacing; "" where Pillow cannot open it."""
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            pages, (w, h), mode = getattr(im, "n_frames", 1), im.size, im.mode
+            tags = getattr(im, "tag_v2", {})
+            xres, yres, unit = tags.get(282), tags.get(283), tags.get(296, 2)
+            desc = tags.get(270) if isinstance(tags.get(270), str) else ""
+    except Exception:  # noqa: BLE001  (not a TIFF Pillow reads: the plain hint)
+        return ""
+    ij = dict(line.split("=", 1) for line in desc.splitlines() if "=" in line) if desc.startswith("ImageJ") else {}
+    per = {2: ("inch", 25.4), 3: ("cm", 10.0)}.get(int(unit) if unit else 2)
+    if ij.get("unit", "").strip().lower() in _IMAGEJ_MM and (unit in (None, 1) or per is None):
+        per = (ij["unit"].strip(), _IMAGEJ_MM[ij["unit"].strip().lower()])
+    spacing, said = ["X", "Y", "Z"], "no resolution tags: its pixel size is not in the file"
+    try:
+        xr, yr = float(xres), float(yres if yres is not None else xres)
+    except (TypeError, ValueError):
+        xr = yr = 0.0
+    if per is not None and xr > 0 and yr > 0:
+        spacing[:2] = [f"{per[1] / xr:.6g}", f"{per[1] / yr:.6g}"]
+        said = f"its resolution tags give {spacing[0]} x {spacing[1]} mm a pixel ({xr:g} x {yr:g} pixels per {per[0]})"
+        try:
+            z = float(ij.get("spacing", "nan")) * (per[1] if per[0] != "inch" else float("nan"))
+        except ValueError:
+            z = float("nan")
+        if z > 0:
+            spacing[2] = f"{z:.6g}"
+            said += f", slices {spacing[2]} mm apart (ImageJ's spacing)"
+    name = os.path.basename(path)
+    stem = os.path.splitext(name)[0] + ".npy"
+    z_said = " (Z: the slices' spacing, mm, which the file does not give)" if spacing[2] == "Z" else ""
+    return (f"; it is a TIFF stack of {pages} page{'s' if pages != 1 else ''} of {w}x{h} pixels ({mode}); {said}. "
+            f"rcq does not read TIFF: save it as .npy indexed [x, y, z], np.save({stem!r}, "
+            f"imageio.v3.imread({name!r}, index=..., plugin='pillow').transpose(2, 1, 0)), then rcq render {stem} "
+            f"--spacing {','.join(spacing)}{z_said}")
+
+
 def not_xml_hint(path: str, misnamed: bool = False) -> str:
     """``"; it is ...: ..."`` where the first bytes of ``path`` say what it is (an image, a scan misnamed), else
     ``""``: the end of a message for a file rcq cannot read as it was given. ``misnamed``: only where its name
@@ -63,7 +112,7 @@ def not_xml_hint(path: str, misnamed: bool = False) -> str:
         return "; it is a DICOM file: name it .dcm, or give the folder that holds its series"
     for magic, what, todo, named in _MAGIC:
         if head.startswith(magic) and not (misnamed and low.endswith(named)):
-            return f"; it is {what}: {todo}"
+            return (_tiff_hint(path) if todo is _TIFF else "") or f"; it is {what}: {todo}"
     if head.startswith(b"PK\x03\x04"):  # a zip: NumPy's savez (was "not valid XML: not well-formed" alone)
         import zipfile
 
