@@ -34,7 +34,8 @@ def _dicom_slice(path, pixels, position, orientation, series, *, pixel_spacing=(
     ds.StudyInstanceUID, ds.SeriesInstanceUID, ds.FrameOfReferenceUID = "1.2.826.0.1.108", series, "1.2.826.0.1.9"
     ds.Modality, ds.PatientName, ds.PatientID, ds.SeriesDescription = "CT", "P", "1", description
     ds.InstanceNumber = number
-    ds.ImagePositionPatient = [f"{v:.{decimals}f}" for v in position]
+    places = decimals if isinstance(decimals, tuple) else (decimals,) * 3
+    ds.ImagePositionPatient = [f"{v:.{n}f}" for v, n in zip(position, places, strict=True)]
     ds.ImageOrientationPatient = [f"{v:.6f}" for v in orientation]
     ds.PixelSpacing = [f"{v:g}" for v in pixel_spacing]
     ds.Rows, ds.Columns = pixels.shape
@@ -69,7 +70,8 @@ def _dicom_series(folder, along, *, tilt_deg=20.0, names=None, rescales=None, de
         slope, intercept = rescales[k] if rescales else (1.0, 0.0)
         _dicom_slice(folder / (names[k] if names else f"s{k}.dcm"), pixels, position, [*row, *col], series,
                      pixel_spacing=spacing, slope=slope, intercept=intercept, number=k + 1, decimals=decimals)
-        positions.append(np.round(position, decimals))
+        positions.append([round(float(v), n) for v, n in
+                          zip(position, decimals if isinstance(decimals, tuple) else (decimals,) * 3, strict=True)])
     return np.array(positions), row, col, spacing
 
 
@@ -132,7 +134,10 @@ def test_a_dicom_series_of_unequal_slice_gaps_is_refused_not_misplaced(tmp_path)
     0.2 mm, silently. Now refused, naming the folder, the slices around the widest gap and how far a slice
     would be moved (0.25 mm, 9.5 % of a step); positions written to 0.1 mm (1.25 mm slices at 0.0, 1.2,
     2.5, 3.8, 5.0: steps of 1.2 and 1.3 mm), whose rounding explains their unevenness (a stray of 0.05 mm,
-    under 2 sqrt(3) x 0.05 = 0.17 mm), are still read, each slice within 0.1 mm of its place."""
+    under 2 x 0.05 mm, z's rounding along the normal twice), are still read, each slice within 0.1 mm of its
+    place; so too where only z is written so, x and y to the micrometre (before this fix's second step the
+    finest digit of any coordinate set the bound: refused, 'a slice 0.05 mm (4 % of a step) from where even
+    spacing puts it')."""
     pytest.importorskip("pydicom")
     from rcq.errors import SceneError
     from rcq.io.readers import read_scan
@@ -146,13 +151,15 @@ def test_a_dicom_series_of_unequal_slice_gaps_is_refused_not_misplaced(tmp_path)
     with pytest.raises(SceneError, match=r"9 slices are not evenly spaced \(2\.5 mm apart, but 2\.9 mm between "
                                          r"slices 5 and 6"):
         read_scan(str(tmp_path / "gap9"))
-    # rounded to 0.1 mm: read, each slice where its header says within the rounding
+    # rounded to 0.1 mm: read, each slice where its header says within the rounding; so too where only z is
+    # rounded so, x and y written to the micrometre (an axial series' normal is z: only z's rounding counts)
     true = [1.25 * k for k in range(5)]
-    positions, row, col, ps = _dicom_series(tmp_path / "rounded", true, tilt_deg=0.0, decimals=1)
-    scan = read_scan(str(tmp_path / "rounded"))
-    for k in range(5):
-        got = (scan.affine @ [0, 0, k, 1.0])[:3]
-        np.testing.assert_allclose(got, _dicom_world(positions[k], row, col, ps, 0, 0), atol=0.1)
+    for name, decimals in (("rounded", 1), ("z_rounded", (6, 6, 1))):
+        positions, row, col, ps = _dicom_series(tmp_path / name, true, tilt_deg=0.0, decimals=decimals)
+        scan = read_scan(str(tmp_path / name))
+        for k in range(5):
+            got = (scan.affine @ [0, 0, k, 1.0])[:3]
+            np.testing.assert_allclose(got, _dicom_world(positions[k], row, col, ps, 0, 0), atol=0.1)
 
 
 # ---------------------------------------------------------------------------------------------------------

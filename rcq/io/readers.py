@@ -1341,7 +1341,7 @@ def _frame_geometry(scan: Scan, groups: dict, file: str) -> tuple[Scan, list]:
         steps = np.abs(np.diff(along))
     worst = int(np.argmax(steps))
     texts = _frame_values(groups, "position_text", frames)
-    if _uneven(along, None if texts is None else _position_rounding(texts)):
+    if _uneven(along, None if texts is None else _position_rounding(texts, normal)):
         which = f"frames {order[worst] + 1} and {order[worst + 1] + 1}"
         why = ("a frame missing; stacked evenly, every frame beyond would be misplaced" if steps[worst] >= 1.5
                * steps.min() else f"its frames unequally spaced, a frame {_stray(along):.4g} mm from where even "
@@ -1816,34 +1816,37 @@ def _series_label(files) -> str:
     return f"{desc or 'no description'}: {len(files)} slices, e.g. {os.path.basename(files[0])}"
 
 
-def _position_rounding(texts) -> float:
-    """Half the last written digit's unit of the Image Position (Patient) values ``texts`` (the tags' strings,
-    ``"x\\y\\z"``), at the finest one written: how far rounding in the headers can have moved a coordinate
-    (0.005 mm for positions written to 0.01 mm, 5e-7 mm for a scanner's six decimals; a value written with
-    fewer digits, ``"0"`` or ``"2.5"``, is one whose digits beyond were 0). 0 where none parses."""
+def _position_rounding(texts, normal) -> float:
+    """How far (mm) rounding in the headers can have moved a slice's position along its unit ``normal``: the
+    Image Position (Patient) values ``texts`` (the tags' strings, ``"x\\y\\z"``), each coordinate off by up
+    to half its last written digit's unit, at the finest one written for that coordinate (0.005 mm for
+    positions written to 0.01 mm, 5e-7 mm for a scanner's six decimals; a value written with fewer digits,
+    ``"0"`` or ``"2.5"``, is one whose digits beyond were 0), so along the normal by the sum of |normal_i|
+    times them (an axial series: z's alone, whatever x's and y's digits). 0 where none parses."""
     from decimal import Decimal, InvalidOperation
 
-    finest = None
+    finest = [None, None, None]
     for text in texts:
-        for part in str(text).split("\\"):
+        for i, part in enumerate(str(text).split("\\")[:3]):
             try:
                 exponent = Decimal(part.strip()).as_tuple().exponent
             except (InvalidOperation, ValueError):
                 continue
             if isinstance(exponent, int):
-                finest = exponent if finest is None else min(finest, exponent)
-    return 0.0 if finest is None else 0.5 * 10.0 ** finest
+                finest[i] = exponent if finest[i] is None else min(finest[i], exponent)
+    half = np.array([0.0 if e is None else 0.5 * 10.0 ** e for e in finest])
+    return float(np.abs(np.asarray(normal, dtype=np.float64)) @ half)
 
 
 def _uneven(along, rounding: float | None = None) -> bool:
     """Whether slice positions ``along`` their normal (mm, in order) stray from even spacing, the line through
     the first and last (where ITK's series reader stacks them), by more than rounding in the headers
-    explains: ``rounding`` (:func:`_position_rounding`, mm a coordinate may be off) moves a position along
-    the normal by up to sqrt(3) times it, and the line through the ends by as much again, so by more than
-    2 sqrt(3) ``rounding``, or a hundredth of a step where that is less (floating-point noise in the
-    positions), and at most a fifth of a step (a slice missing strays by a third of a step, 3 slices, to half
-    a step or more). ``rounding`` None (not known: a multi-frame file's positions): a fifth of a step (0.625
-    mm slices written to 0.01 mm at 0.62, 1.25, 1.88 stray by about half the rounding)."""
+    explains: ``rounding`` (:func:`_position_rounding`: mm a position may be off along the normal) moves a
+    position, and the line through the ends by as much again, so by more than twice ``rounding``, or a
+    hundredth of a step where that is less (floating-point noise in the positions), and at most a fifth of a
+    step (a slice missing strays by a third of a step, 3 slices, to half a step or more). ``rounding`` None
+    (not known): a fifth of a step (0.625 mm slices written to 0.01 mm at 0.62, 1.25, 1.88 stray by about
+    half the rounding)."""
     along = np.asarray(along, dtype=np.float64)
     return _stray(along) > _stray_allowed(along, rounding)
 
@@ -1860,7 +1863,7 @@ def _stray_allowed(along, rounding: float | None) -> float:
     step = abs(float(along[-1] - along[0])) / (len(along) - 1)
     if rounding is None:
         return 0.2 * step
-    return min(0.2 * step, max(0.01 * step, 2.0 * np.sqrt(3.0) * rounding))
+    return min(0.2 * step, max(0.01 * step, 2.0 * rounding))
 
 
 def _check_slice_spacing(folder: str, files, headers: dict | None):
@@ -1883,7 +1886,7 @@ def _check_slice_spacing(folder: str, files, headers: dict | None):
                          "a slice repeated (or two series with one ID); remove the copies")
     worst = int(np.argmax(steps))
     # the positions as written: rounding in them (0.01 mm, 0.1 mm) explains some unevenness, not more
-    rounding = _position_rounding(headers[f][2].get("0020|0032", "") for f in files)
+    rounding = _position_rounding((headers[f][2].get("0020|0032", "") for f in files), normal)
     if _uneven(positions, rounding):
         # a step of 1.5 or more: a slice missing; less: the slices unequally spaced (before, up to a fifth of
         # a step was read as even, the slices between the ends moved: 2.5, 2.5, 3 and 2.5 mm gaps read
