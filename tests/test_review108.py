@@ -499,3 +499,50 @@ def test_a_tiff_stack_is_refused_saying_its_pixel_size_and_how_to_render_it(tmp_
         os.chdir(cwd)
     arr = np.load(tmp_path / "stack.npy")
     assert arr.shape == (6, 5, 4) and arr[2, 1, 3] == vol[3, 1, 2]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# VTK image data and raw voxels
+
+
+def test_a_vti_and_a_raw_file_are_placed_by_their_spacing_origin_and_direction(tmp_path):
+    """A ParaView user's ``.vti`` (VTK's XML writer: spacing 0.5, 0.6, 2.5, origin (1, 2, 3), a Direction
+    turned 53 degrees about z) and the same voxels as big-endian raw with ``shape``, ``dtype``, ``byte_order``
+    and ``spacing`` given. ``read_scan``: the marker voxel (2, 1, 3) of the .vti at VTK's index-to-physical
+    point, origin + Direction (spacing * index) (vtkImageData::TransformIndexToPhysicalPoint), taken as LPS
+    as rcq's README says; the raw one at spacing * index from the origin, its index axes RAS+ (as a .npy's,
+    nibabel's arrays, README); the raw voxels as stored
+    (700 at the marker). This was right before this review and is kept."""
+    vtk = pytest.importorskip("vtk")
+    from vtk.util import numpy_support
+
+    from rcq.io.readers import read_scan
+
+    vol = np.zeros((4, 5, 6), np.int16)
+    vol[MARKER[2], MARKER[1], MARKER[0]] = 700
+    spacing, origin = np.array([0.5, 0.6, 2.5]), np.array([1.0, 2.0, 3.0])
+    turn = np.array([[0.6, -0.8, 0.0], [0.8, 0.6, 0.0], [0.0, 0.0, 1.0]])
+    img = vtk.vtkImageData()
+    img.SetDimensions(6, 5, 4)
+    img.SetSpacing(*spacing)
+    img.SetOrigin(*origin)
+    img.SetDirectionMatrix(*turn.ravel())
+    arr = numpy_support.numpy_to_vtk(vol.ravel(), deep=True)
+    arr.SetName("ct")
+    img.GetPointData().SetScalars(arr)
+    writer = vtk.vtkXMLImageDataWriter()
+    writer.SetFileName(str(tmp_path / "ct.vti"))
+    writer.SetInputData(img)
+    assert writer.Write() == 1
+    point = [0.0, 0.0, 0.0]
+    img.TransformIndexToPhysicalPoint(*MARKER, point)  # VTK's own placement of the marker
+    np.testing.assert_allclose(point, origin + turn @ (spacing * MARKER), atol=1e-12)
+    marker, world = _marker_world(read_scan(str(tmp_path / "ct.vti")))
+    assert marker == MARKER
+    np.testing.assert_allclose(world, LPS_TO_RAS @ np.array(point), atol=1e-9)
+
+    (tmp_path / "ct.raw").write_bytes(vol.astype(">i2").tobytes())  # x fastest, then y, then z
+    scan = read_scan(str(tmp_path / "ct.raw"), shape=(6, 5, 4), dtype="int16", byte_order="big", spacing=spacing)
+    marker, world = _marker_world(scan)
+    assert marker == MARKER and scan.data.max() == 700
+    np.testing.assert_allclose(world, spacing * MARKER, atol=1e-12)  # index axes as RAS+, as .npy (README)
