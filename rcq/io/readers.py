@@ -698,7 +698,8 @@ def _nrrd_in_mm(scan: Scan, path: str) -> Scan:
             fields, _ = _nrrd_header(fh.read(1 << 16))
     except OSError:
         return scan
-    _warn_nrrd_unknown_spacing(path, fields)
+    scan, extent = _nrrd_extent_spacing(scan, path, fields)
+    _warn_nrrd_unknown_spacing(path, fields, extent)
     _warn_nrrd_space(path, fields)
     # a patient space with time (right-anterior-superior-time, ...: a 4D world, time its 4th axis): ITK's
     # reader ignores the space there and takes the axes as LPS (measured, SimpleITK 2.5: a RAS-time file's
@@ -774,9 +775,111 @@ def _warn_nrrd_space(path: str, fields: dict) -> None:
                   "NRRD's patient spaces) in the header", stacklevel=3)
 
 
-def _warn_nrrd_unknown_spacing(path: str, fields: dict) -> None:
+#: MetaIO's AnatomicalOrientation letters, as ITK writes them: the side an index axis starts from, by the LPS
+#: axis it runs along and the sign of its step there (ITK's identity direction: 'RAI'); the words: where it runs to
+_META_FROM = {(0, 1): "R", (0, -1): "L", (1, 1): "A", (1, -1): "P", (2, 1): "I", (2, -1): "S"}
+_META_OPPOSITE = {"R": "L", "L": "R", "A": "P", "P": "A", "I": "S", "S": "I"}
+_TOWARDS = {"R": "left", "L": "right", "A": "posterior", "P": "anterior", "I": "superior", "S": "inferior"}
+
+
+def _warn_meta_orientation(path: str, scan: Scan) -> None:
+    """Say that a MetaImage's ``AnatomicalOrientation`` contradicts its ``TransformMatrix``, which places it
+    (ITK's MetaImage reader, and so 3D Slicer's, does not read AnatomicalOrientation: measured, SimpleITK 2.5,
+    the direction the same for RAI, LPS, RAS beside one matrix): a hand-written ``RAS`` (meaning RAS+) beside
+    an identity matrix, or a matrix turned and its orientation left. Either reading of the letters agrees:
+    ITK's (each axis named by the side it starts from, 'RAI' for the identity) or the side each runs to
+    ('LPS'); neither: warned, naming both fields and the orientation the matrix has."""
+    import warnings
+
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return
+    fields = {}
+    for line in head.split(b"\n"):
+        key, sep, value = line.decode("latin-1").partition("=")
+        if sep:
+            fields[key.strip().lower()] = (key.strip(), value.strip())
+            if key.strip().lower() == "elementdatafile":
+                break
+    if "anatomicalorientation" not in fields:
+        return
+    name, said = fields["anatomicalorientation"]
+    letters = said.upper()[:3]
+    if len(letters) != 3 or any(c not in _META_OPPOSITE for c in letters):
+        return  # '???' (MetaIO's unknown) or another word: nothing to compare
+    lps = LPS_TO_RAS @ scan.direction  # its own inverse
+    has = ""
+    for c in range(3):
+        a = int(np.argmax(np.abs(lps[:, c])))
+        has += _META_FROM[(a, 1 if lps[a, c] > 0 else -1)]
+    if letters in (has, "".join(_META_OPPOSITE[c] for c in has)):
+        return
+    matrix = fields.get("transformmatrix", fields.get("rotation", fields.get("orientation", ("TransformMatrix", ""))))
+    runs = f"x pointing to the patient's {_TOWARDS[has[0]]}, y {_TOWARDS[has[1]]}, z {_TOWARDS[has[2]]}"
+    warnings.warn(f"scan {path!r}: its header's {name!r} is {said!r}, which its {matrix[0]!r} "
+                  f"({matrix[1] or 'left out: the identity'}) contradicts: the matrix's axes are those ITK names "
+                  f"{has!r} ({runs}); placed by the matrix, as ITK and 3D Slicer place it (they do not read "
+                  f"{name!r}). If the axes run as {said!r} says, correct the {matrix[0]!r} (row k: index axis k's "
+                  f"direction, LPS); else write {name} = {has}", stacklevel=3)
+
+
+def _nrrd_image_axes(fields: dict, count: int) -> list | None:
+    """The NRRD axes (of ``count`` values a per-axis field holds) that ITK makes the image's x, y, z: those
+    of a domain kind (not a vector's or a list's), the first three; all three of three where ``kinds`` is not
+    given; None where which they are is not said."""
+    kinds = fields.get("kinds", "").split()
+    if len(kinds) == count:
+        return [k for k in range(count) if kinds[k].lower() in ("domain", "space", "time")][:3]
+    return [0, 1, 2] if count == 3 else None
+
+
+def _nrrd_extent_spacing(scan: Scan, path: str, fields: dict) -> tuple[Scan, set]:
+    """``scan`` with the spacing a NRRD without a world space gives by its axes' extent where it gives no
+    ``spacings`` (absent, or nan): ``axis mins`` and ``axis maxs``, as teem's ``unu axinfo -mm`` writes them.
+    NRRD's definition (teem's NRRD_SPACING): (max - min) / size for a cell-centred axis (``centerings``; no
+    centering is cell, teem's default), (max - min) / (size - 1) for a node-centred one. ITK's reader places
+    the first sample by the extent (min + half a cell, or min) but reads such an axis at 1 mm (measured,
+    SimpleITK 2.5: a 6-voxel axis from 10 to 22 mm read 1 mm apart, not 2). Returns the scan and the image
+    axes (0, 1, 2) so given their spacing."""
+    if any(k in fields for k in ("space", "space dimension", "space directions")) \
+            or "axis mins" not in fields or "axis maxs" not in fields:
+        return scan, set()
+
+    def numbers(key):
+        out = []
+        for tok in fields.get(key, "").split():
+            try:
+                out.append(float(tok))
+            except ValueError:
+                out.append(float("nan"))
+        return out
+
+    lo, hi, sizes = numbers("axis mins"), numbers("axis maxs"), numbers("sizes")
+    spacings = numbers("spacings") if "spacings" in fields else [float("nan")] * len(sizes)
+    centers = fields.get("centerings", "").split() or ["???"] * len(sizes)
+    if not (len(lo) == len(hi) == len(sizes) == len(spacings) == len(centers)):
+        return scan, set()
+    axes = _nrrd_image_axes(fields, len(sizes))
+    if axes is None or len(axes) != 3:
+        return scan, set()
+    affine, given = scan.affine.copy(), set()
+    for a, k in enumerate(axes):
+        node = centers[k].lower() == "node"
+        n = sizes[k] - 1 if node else sizes[k]
+        if np.isfinite(spacings[k]) or not (np.isfinite(lo[k]) and np.isfinite(hi[k])) or n < 1 or hi[k] == lo[k]:
+            continue
+        # no space: world axis a is index axis a (LPS, as ITK takes it); the origin is ITK's, already placed so
+        affine[:3, a] = LPS_TO_RAS[:, a] * ((hi[k] - lo[k]) / n)
+        given.add(a)
+    return (_with_affine(scan, affine) if given else scan), given
+
+
+def _warn_nrrd_unknown_spacing(path: str, fields: dict, extent: set = frozenset()) -> None:
     """Say which of a NRRD's spatial axes have no spacing (``spacings: 0.7 nan 2.5``, or ``none`` for a
-    domain axis in ``space directions``): ITK reads them as 1 mm, silently."""
+    domain axis in ``space directions``): ITK reads them as 1 mm, silently. ``extent``: the image axes whose
+    spacing ``axis mins`` and ``axis maxs`` gave (:func:`_nrrd_extent_spacing`), not said."""
     import warnings
 
     key = "space directions" if "space directions" in fields else "spacings" if "spacings" in fields else None
@@ -790,7 +893,7 @@ def _warn_nrrd_unknown_spacing(path: str, fields: dict) -> None:
         axes = [0, 1, 2]
     else:
         return  # which axis is a vector's (its 'none' and nan expected) the header does not say
-    unknown = [a for a, k in enumerate(axes) if values[k].strip().lower() in ("nan", "none")]
+    unknown = [a for a, k in enumerate(axes) if values[k].strip().lower() in ("nan", "none") and a not in extent]
     if unknown:
         names = ", ".join("xyz"[a] for a in unknown)
         warnings.warn(f"scan {path!r}: its header's {key} give no spacing along {names} ({fields[key]!r}): read as "
@@ -1159,23 +1262,27 @@ def _functional_groups(file: str) -> dict | None:
     tags = {"intercept": b"\x28\x00\x52\x10", "slope": b"\x28\x00\x53\x10", "position": b"\x20\x00\x32\x00",
             "orientation": b"\x20\x00\x37\x00", "pixel_spacing": b"\x28\x00\x30\x00"}
 
-    def values(tag: bytes, region: bytes) -> list:
+    def values(tag: bytes, region: bytes, text: bool = False) -> list:
         out = []
         for m in re.finditer(re.escape(tag) + (b"(....)" if implicit else b"DS(..)"), region, re.S):
             n = int.from_bytes(m.group(1), "little")
             if n > 256:
                 continue
+            raw = region[m.end():m.end() + n].strip(b" \x00")
             try:
-                v = [float(x) for x in region[m.end():m.end() + n].strip(b" \x00").split(b"\\")]
+                v = [float(x) for x in raw.split(b"\\")]
             except ValueError:
                 continue
             if all(np.isfinite(v)):
-                out.append(v)
+                out.append(raw.decode("latin-1") if text else v)
         return out
 
     regions = {"shared": head[shared:per] if 0 <= shared < per else head[shared:] if shared >= 0 else b"",
                "per": head[per:shared] if 0 <= per < shared else head[per:] if per >= 0 else b""}
-    return {where: {name: values(tag, region) for name, tag in tags.items()} for where, region in regions.items()}
+    # the positions as written too: their rounding (:func:`_position_rounding`) bounds how uneven they may be
+    return {where: {**{name: values(tag, region) for name, tag in tags.items()},
+                    "position_text": values(tags["position"], region, text=True)}
+            for where, region in regions.items()}
 
 
 def _frame_values(groups: dict, name: str, frames: int) -> list | None:
@@ -1233,12 +1340,16 @@ def _frame_geometry(scan: Scan, groups: dict, file: str) -> tuple[Scan, list]:
         pos, along, data = pos[order], along[order], scan.data[order]
         steps = np.abs(np.diff(along))
     worst = int(np.argmax(steps))
-    if _uneven(along):
+    texts = _frame_values(groups, "position_text", frames)
+    if _uneven(along, None if texts is None else _position_rounding(texts, normal)):
         which = f"frames {order[worst] + 1} and {order[worst + 1] + 1}"
+        why = ("a frame missing; stacked evenly, every frame beyond would be misplaced" if steps[worst] >= 1.5
+               * steps.min() else f"its frames unequally spaced, a frame {_stray(along):.4g} mm from where even "
+               "spacing puts it, more than rounding in its positions explains; stacked evenly, the frames between "
+               "the ends would be moved")
         raise SceneError(f"DICOM file {file!r}: its {frames} frames are not evenly spaced ({steps.min():.4g} mm "
-                         f"apart, but {steps[worst]:.4g} mm between {which}, in position order): a frame missing; "
-                         "stacked evenly, every frame beyond would be misplaced. Resample it to even spacing "
-                         "first")
+                         f"apart, but {steps[worst]:.4g} mm between {which}, in position order): {why}. Resample "
+                         "it to even spacing first")
     step = (pos[-1] - pos[0]) / (frames - 1)
     direction = LPS_TO_RAS @ np.column_stack([row, col, step / np.linalg.norm(step)])
     sp = np.array([spacing[0][1], spacing[0][0], np.linalg.norm(step)])  # Pixel Spacing: rows' (y), columns' (x)
@@ -1480,9 +1591,10 @@ _TIME_TAGS = (("0020|0100", "Temporal Position Identifier"), ("0018|1060", "Trig
 
 
 #: the tags :func:`_slice_headers` keeps: those of :data:`_TIME_TAGS`, Rescale Intercept and Rescale Slope,
-#: Rows, Columns and Pixel Spacing
+#: Rows, Columns and Pixel Spacing, Photometric Interpretation, Bits Stored, Pixel Representation, and Image
+#: Position (Patient) as written (its decimals: :func:`_position_rounding`)
 _HEADER_TAGS = tuple(t for t, _ in _TIME_TAGS) + ("0028|1052", "0028|1053", "0028|0010", "0028|0011", "0028|0030",
-                                                  "0028|0004", "0028|0101", "0028|0103")
+                                                  "0028|0004", "0028|0101", "0028|0103", "0020|0032")
 
 
 def _undo_monochrome1(scan: Scan, files, headers: dict | None) -> None:
@@ -1715,16 +1827,54 @@ def _series_label(files) -> str:
     return f"{desc or 'no description'}: {len(files)} slices, e.g. {os.path.basename(files[0])}"
 
 
-def _uneven(along) -> bool:
+def _position_rounding(texts, normal) -> float:
+    """How far (mm) rounding in the headers can have moved a slice's position along its unit ``normal``: the
+    Image Position (Patient) values ``texts`` (the tags' strings, ``"x\\y\\z"``), each coordinate off by up
+    to half its last written digit's unit, at the finest one written for that coordinate (0.005 mm for
+    positions written to 0.01 mm, 5e-7 mm for a scanner's six decimals; a value written with fewer digits,
+    ``"0"`` or ``"2.5"``, is one whose digits beyond were 0), so along the normal by the sum of |normal_i|
+    times them (an axial series: z's alone, whatever x's and y's digits). 0 where none parses."""
+    from decimal import Decimal, InvalidOperation
+
+    finest = [None, None, None]
+    for text in texts:
+        for i, part in enumerate(str(text).split("\\")[:3]):
+            try:
+                exponent = Decimal(part.strip()).as_tuple().exponent
+            except (InvalidOperation, ValueError):
+                continue
+            if isinstance(exponent, int):
+                finest[i] = exponent if finest[i] is None else min(finest[i], exponent)
+    half = np.array([0.0 if e is None else 0.5 * 10.0 ** e for e in finest])
+    return float(np.abs(np.asarray(normal, dtype=np.float64)) @ half)
+
+
+def _uneven(along, rounding: float | None = None) -> bool:
     """Whether slice positions ``along`` their normal (mm, in order) stray from even spacing, the line through
-    the first and last (where ITK's series reader stacks them), by more than a fifth of the step: a slice
-    missing strays by a third of a step (3 slices) to half a step or more; positions rounded in the header
-    (0.625 mm slices at 0.62, 1.25, 1.88: steps of 0.62 and 0.63 mm; or to 0.1 mm) by about half the
-    rounding."""
+    the first and last (where ITK's series reader stacks them), by more than rounding in the headers
+    explains: ``rounding`` (:func:`_position_rounding`: mm a position may be off along the normal) moves a
+    position, and the line through the ends by as much again, so by more than twice ``rounding``, or a
+    hundredth of a step where that is less (floating-point noise in the positions), and at most a fifth of a
+    step (a slice missing strays by a third of a step, 3 slices, to half a step or more). ``rounding`` None
+    (not known): a fifth of a step (0.625 mm slices written to 0.01 mm at 0.62, 1.25, 1.88 stray by about
+    half the rounding)."""
+    along = np.asarray(along, dtype=np.float64)
+    return _stray(along) > _stray_allowed(along, rounding)
+
+
+def _stray(along) -> float:
+    """How far (mm) the farthest of positions ``along`` lies from the line through the first and last."""
     along = np.asarray(along, dtype=np.float64)
     step = (along[-1] - along[0]) / (len(along) - 1)
-    even = along[0] + step * np.arange(len(along))
-    return float(np.abs(along - even).max()) > 0.2 * abs(step)
+    return float(np.abs(along - (along[0] + step * np.arange(len(along)))).max())
+
+
+def _stray_allowed(along, rounding: float | None) -> float:
+    """:func:`_uneven`'s bound on :func:`_stray` (mm)."""
+    step = abs(float(along[-1] - along[0])) / (len(along) - 1)
+    if rounding is None:
+        return 0.2 * step
+    return min(0.2 * step, max(0.01 * step, 2.0 * rounding))
 
 
 def _check_slice_spacing(folder: str, files, headers: dict | None):
@@ -1746,12 +1896,22 @@ def _check_slice_spacing(folder: str, files, headers: dict | None):
         raise SceneError(f"DICOM series in {folder!r}: {where(int(np.argmin(steps)))} lie at the same position: "
                          "a slice repeated (or two series with one ID); remove the copies")
     worst = int(np.argmax(steps))
-    if _uneven(positions):
+    # the positions as written: rounding in them (0.01 mm, 0.1 mm) explains some unevenness, not more
+    rounding = _position_rounding((headers[f][2].get("0020|0032", "") for f in files), normal)
+    if _uneven(positions, rounding):
+        # a step of 1.5 or more: a slice missing; less: the slices unequally spaced (before, up to a fifth of
+        # a step was read as even, the slices between the ends moved: 2.5, 2.5, 3 and 2.5 mm gaps read
+        # 2.625 mm apart, a slice moved by 0.25 mm)
+        missing = steps[worst] >= 1.5 * steps.min()
+        why = ("a slice missing or unreadable" if missing else
+               f"its slices unequally spaced, a slice {_stray(positions):.4g} mm ("
+               f"{100 * _stray(positions) / (abs(positions[-1] - positions[0]) / (len(files) - 1)):.2g} % of a "
+               "step) from where even spacing puts it, more than rounding in its positions explains")
+        moved = "every slice beyond would be misplaced" if missing else "the slices between the ends would be moved"
         raise SceneError(
             f"DICOM series in {folder!r}: its {len(files)} slices are not evenly spaced ({steps.min():.4g} mm "
-            f"apart, but {steps[worst]:.4g} mm between {where(worst)}): a slice missing or unreadable; stacked "
-            "evenly, every slice beyond would be misplaced. Complete the "
-            "series, or resample it to even spacing first")
+            f"apart, but {steps[worst]:.4g} mm between {where(worst)}): {why}; stacked evenly, {moved}. "
+            "Complete the series, or resample it to even spacing first")
     return np.array(where_at, dtype=np.float64)
 
 
@@ -1894,6 +2054,80 @@ def _check_data_file(path: str) -> None:
         raise SceneError(f"scan {path!r} names {len(names)} data files ({name.split()[0]}), of which "
                          f"{len(missing)} {verb} not exist in {folder!r}: {listed}; put them beside the header or "
                          "correct the header's file names")
+    if len(names) > 1 or name.upper().startswith("LIST") or "%" in name:
+        _check_piece_files(path, head, name, where)
+
+
+def _check_piece_files(path: str, head: bytes, name: str, where: list) -> None:
+    """Refuse a detached header naming one data file a piece (``LIST`` or a pattern) whose count is not the
+    one its sizes need: a file a slice (NRRD's and MetaIO's default, a piece of one dimension fewer than the
+    image), or a file a piece of the dimension ``LIST N`` (NRRD) / ``LIST ND`` (MetaIO) or a pattern's fifth
+    number gives; or, uncompressed without skips, a piece file not of one piece's bytes. MetaIO read 3 files
+    for 4 slices silently, its last slice zeros (measured, SimpleITK 2.5), and a fifth file left out; NrrdIO
+    refused as "_nrrdDataFNCheck: expected 4 filenames (of 2-D pieces) but got 3", a short file as "No such
+    file or directory". ``where``: the files' paths, in order."""
+    import SimpleITK as sitk
+
+    nrrd = path.lower().endswith(".nhdr")
+    if nrrd:
+        fields, _ = _nrrd_header(head)
+        field, size_field, dim_field = "data file", "sizes", "dimension"
+        plain = fields.get("encoding", "").lower() == "raw" and not any(
+            k in fields for k in ("byte skip", "byteskip", "line skip", "lineskip"))
+    else:
+        fields = {}
+        for line in head.split(b"\n"):
+            key, sep, value = line.decode("utf-8", "replace").partition("=")
+            if sep:
+                fields[key.strip().lower()] = value.strip()
+                if key.strip().lower() == "elementdatafile":
+                    break
+        field, size_field, dim_field = "ElementDataFile", "DimSize", "NDims"
+        plain = fields.get("compresseddata", "false").lower() != "true" and \
+            int(fields.get("headersize", "0") or 0) == 0
+    try:
+        sizes = [int(v) for v in fields.get(size_field.lower(), "").split()]
+        dim = int(fields.get(dim_field.lower(), len(sizes)))
+    except ValueError:
+        return  # ITK's to refuse, and _check_geometry_numbers's
+    toks = name.split()
+    sub = toks[1] if toks[0].upper() == "LIST" and len(toks) > 1 else toks[4] if "%" in name and len(toks) > 4 \
+        else None
+    try:
+        sub = dim - 1 if sub is None else int(sub.upper().rstrip("D"))
+    except ValueError:
+        return
+    if len(sizes) != dim or not 1 <= sub <= dim or dim < 2:
+        return
+    need = int(np.prod(sizes[sub:]))
+    piece = "x".join(map(str, sizes[:sub]))
+    what = "slice" if sub == dim - 1 else f"{sub}D piece"
+    shown = name if toks[0].upper() != "LIST" else "LIST"
+    verb = "need" if nrrd else "needs"
+    if len(where) != need:
+        raise SceneError(f"scan {path!r}: its header's {field!r} ({shown}) names {len(where)} data files, but its "
+                         f"{size_field} ({' '.join(map(str, sizes))}) {verb} {need}, one for each {piece} {what}: "
+                         f"list one file a {what} ({'one left out?' if len(where) < need else 'one named twice?'}), or "
+                         f"correct the header's {size_field}")
+    if not plain:
+        return
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(path)
+    try:
+        reader.ReadImageInformation()
+    except RuntimeError:
+        return
+    total = _voxel_bytes(reader.GetSize(), reader.GetNumberOfComponents(), reader.GetPixelID())
+    if reader.GetDimension() != dim or total % need:
+        return
+    each = total // need
+    wrong = [w for w in where if os.path.getsize(w) != each]
+    if wrong:
+        have = os.path.getsize(wrong[0])
+        raise SceneError(f"scan {path!r}: its data file {os.path.basename(wrong[0])!r} holds {have} bytes, but each "
+                         f"of its {need} data files must hold one {piece} {what}, {each} bytes"
+                         f"{f' ({len(wrong)} files do not)' if len(wrong) > 1 else ''}: the file is "
+                         f"{'truncated' if have < each else 'not one ' + what}; replace it, or correct the header")
 
 
 #: header fields placing a scan (MetaIO reads Offset, Origin and Position as one, so too the matrices)
@@ -2155,6 +2389,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
                         direction=LPS_TO_RAS @ d[:3, :3])
         if low.endswith((".nrrd", ".nhdr")):
             scan = _nrrd_in_mm(scan, path)
+        if low.endswith((".mha", ".mhd")):
+            _warn_meta_orientation(path, scan)
         if low.endswith(NIFTI_EXTENSIONS):
             if affine is not None:
                 scan = _with_affine(scan, affine)
