@@ -1155,11 +1155,19 @@ class VolumeRenderer:
         gradient plan (:meth:`gradient_plan`, detached: the TF evaluated by :meth:`LinearTF.eval_arrays` from
         the traversed float32 arrays, the backward's primal bits) and keeps its final state, where the TF is
         post-classified and the backward pass would march a primal first (:meth:`_tf_one_pass`: not for any
-        number of rays); elsewhere the forward render is the ordinary one (:attr:`tf_final_plan` off too)."""
+        number of rays); elsewhere the forward render is the ordinary one (:attr:`tf_final_plan` off too).
+        Pre-classified where the gradient plan classifies the grid afresh with the TF attached (Goss with Phong,
+        and the other cases :meth:`_classified_for_gradient` declines): the forward render classifies it with the
+        same formula from the same arrays (detached) and marches that, so that the backward pass replays from its
+        state instead of marching its primal again (review109)."""
         if not (self.tf_final_plan and set(inputs) & set(TF_ARRAYS)):
             return False
         opts = self.gradient_options(scene, inputs)
-        if opts.order != "post" or opts.tf is None:
+        if opts.tf is None:
+            return False
+        if opts.order == "pre":
+            return self._classified_for_gradient(scene, inputs) is None
+        if opts.order != "post":
             return False
         # (the one pass's explicit adjoint takes the TF's arrays with at most the Phong coefficients)
         tf_inputs = set(inputs) if set(inputs) <= set(TF_ARRAYS) | set(PHONG_ARRAYS) else None
@@ -1517,47 +1525,71 @@ class VolumeRenderer:
             # instead of walking the shape again (a second count, read back before the replay's kernel)
             if pieces is None and keep.get("intervals") is not None:
                 pieces = keep["intervals"]
-            replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
-                            T, drop_rest=drop_rest)
-            attached = plan.grid.lookup
-            # TF mode by cells: post-classified by a linear TF of the value alone (its slopes: the explicit
-            # derivative; a gradient stencil, Phong's, stays with AD)
-            tf_cells = (self.tf_by_cells and colour and plan.opts.order == "post"
-                        and not plan.opts.needs_gradient and getattr(plan.classify, "with_slopes", None) is not None)
-            rgba = None
-            if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
-                rgba = plan.classify.rgba
-                goss = plan.opts.interpolation == "goss"
-                classify = explicit_pre_classifier(rgba, goss)
-                direct = None
-                if self.pre_direct and tf_inputs <= set(TF_ARRAYS):
-                    tf = plan.opts.tf  # the classification's adjoint at the replay's flush (no grid of gradients)
-                    lights, view = self._lights_and_view(scene)
-                    v, m = self._padded_values(plan.grid, plan.opts, lights, view)
-                    direct = self._voxel_segments(plan, tf, v, m, rgba, goss, classified is not None)
-                replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
-                                       absolute=self.tf_explicit_absolute, direct=direct)
-                plan = dataclasses.replace(plan, classify=classify)
-            elif tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
-                tf = plan.opts.tf
-                replay.tf = TFAdjoint(tf.points.shape[0], drop=self.tf_explicit_drop,
-                                      absolute=self.tf_explicit_absolute, one_pass=one_pass,
-                                      drop_q=self.tf_one_pass_drop_q, alpha="tf_points_alpha" in tf_inputs)
-                lights, _ = self._lights_and_view(scene)
-                plan = dataclasses.replace(plan, classify=explicit_classifier(plan.grid, plan.opts, lights, tf._tf,
-                                                                              tf._color, tf._alpha))
-            elif self.by_cells and (not colour or tf_cells) and set(inputs) == {"sigma_t.data"} \
-                    and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
-                # physical absorption or TF mode: the explicit adjoint, gathered per cell (Replay.by_cells), from
-                # the detached lookup (the same float32 values, padded the same way)
-                # the replay indexes cells row by row (not rcq.volume.packed's bricks): the attached lookup's
-                # padded array, detached (the same float32 values, already on the device)
-                rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
-                # about f samples per voxel along the box's longest side per ray (packed_pays' estimate)
-                samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
-                replay.by_cells(rows, packed=self.packed_cells, samples=samples)
-                plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
-            self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay, intervals=pieces)
+            # the one pass of the TF adjoint with no pieces kept (primal_rays=False, render_backward called
+            # directly): its kernel scatters into the adjoint's own sums (TFAdjoint.grad), which reach the
+            # traversed arrays only after it; so its pieces are guessed as the primal march guesses them and
+            # checked after its kernel, the pass run again counted (new sums, the same sampler state) where the
+            # guess was low. Not with a Phong coefficient asked: its share goes through AD inside the kernel
+            # (review109; before, counted first: a walk read back before the pass)
+            guess_one = (one_pass and pieces is None and self.guess_pieces and tf_inputs is not None
+                         and tf_inputs <= set(TF_ARRAYS))
+            spare = sampler.clone() if guess_one and sampler is not None else sampler
+
+            def replay_pass(plan, sampler):
+                """The replay (its adjoints' sums, the plan it marched, the classified grid pre-classified)."""
+                replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
+                                T, drop_rest=drop_rest)
+                attached = plan.grid.lookup
+                # TF mode by cells: post-classified by a linear TF of the value alone (its slopes: the explicit
+                # derivative; a gradient stencil, Phong's, stays with AD)
+                tf_cells = (self.tf_by_cells and colour and plan.opts.order == "post" and not plan.opts.needs_gradient
+                            and getattr(plan.classify, "with_slopes", None) is not None)
+                rgba = None
+                if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
+                    rgba = plan.classify.rgba
+                    goss = plan.opts.interpolation == "goss"
+                    classify = explicit_pre_classifier(rgba, goss)
+                    direct = None
+                    if self.pre_direct and tf_inputs <= set(TF_ARRAYS):
+                        tf = plan.opts.tf  # the classification's adjoint at the replay's flush (no grid of gradients)
+                        lights, view = self._lights_and_view(scene)
+                        v, m = self._padded_values(plan.grid, plan.opts, lights, view)
+                        direct = self._voxel_segments(plan, tf, v, m, rgba, goss, classified is not None)
+                    replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
+                                           absolute=self.tf_explicit_absolute, direct=direct)
+                    plan = dataclasses.replace(plan, classify=classify)
+                elif tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
+                    tf = plan.opts.tf
+                    replay.tf = TFAdjoint(tf.points.shape[0], drop=self.tf_explicit_drop,
+                                          absolute=self.tf_explicit_absolute, one_pass=one_pass,
+                                          drop_q=self.tf_one_pass_drop_q, alpha="tf_points_alpha" in tf_inputs)
+                    lights, _ = self._lights_and_view(scene)
+                    plan = dataclasses.replace(plan, classify=explicit_classifier(plan.grid, plan.opts, lights, tf._tf,
+                                                                                  tf._color, tf._alpha))
+                elif self.by_cells and (not colour or tf_cells) and set(inputs) == {"sigma_t.data"} \
+                        and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
+                    # physical absorption or TF mode: the explicit adjoint, gathered per cell (Replay.by_cells), from
+                    # the detached lookup (the same float32 values, padded the same way)
+                    # the replay indexes cells row by row (not rcq.volume.packed's bricks): the attached lookup's
+                    # padded array, detached (the same float32 values, already on the device)
+                    rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
+                    # about f samples per voxel along the box's longest side per ray (packed_pays' estimate)
+                    samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
+                    replay.by_cells(rows, packed=self.packed_cells, samples=samples)
+                    plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
+                self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay, intervals=pieces)
+                return replay, plan, attached, rgba
+
+            self._piece_checks = [] if guess_one else None
+            try:
+                replay, replay_plan, attached, rgba = replay_pass(plan, sampler)
+                if self._piece_checks:  # (a medium in a shape walked: its count scheduled with the pass)
+                    dr.eval(replay.tf.grad)  # the pass's kernel, the count with it
+                    if not self.pieces_as_guessed():
+                        replay, replay_plan, attached, rgba = replay_pass(plan, spare)  # counted
+            finally:
+                self._piece_checks = None
+            plan = replay_plan
             # the classification's adjoint: written out where only the TF is asked and it is unshaded (with
             # Phong the written-out pass recomputes every voxel's gradient: measured no faster than AD's)
             if rgba is not None and replay.tf.direct is None and not (tf_inputs <= set(TF_ARRAYS)
@@ -1730,6 +1762,8 @@ class VolumeRenderer:
             # a gradient of the TF's arrays follows, its primal from this state: the gradient plan's bits
             inputs = self.gradient_inputs(scene) if tf_asked else {}
             if inputs and self._tf_final_plan(scene, inputs):
+                if self.options.order == "pre":  # classified here: detached (the same values, no AD graph)
+                    inputs = {k: dr.detach(v) for k, v in inputs.items()}
                 plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold)
                 final["tf_plan"] = True  # (backward takes a TF gradient's state only from it)
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
