@@ -1034,7 +1034,7 @@ class VolumeRenderer:
         return out
 
     def gradient_plan(self, scene, inputs: dict | None = None, padded_leaf: bool = False,
-                      classified=None) -> MarchPlan:
+                      classified=None, reclassified=None) -> MarchPlan:
         """The march's pieces with the parameters in ``inputs`` (default: :meth:`gradient_inputs`)
         attached: the lookup gathers from the scene's own tensor, the medium's
         scale, the TF's colours and opacities and the Phong coefficients are
@@ -1052,7 +1052,9 @@ class VolumeRenderer:
 
         ``classified`` (pre-classified order): a classified grid to march instead of classifying afresh
         with the TF attached (:meth:`_classified_for_gradient`: the forward render's, where the TF's
-        adjoint through the classification is written out and needs only its values)."""
+        adjoint through the classification is written out and needs only its values).
+        ``reclassified``: the classified grid this very plan made before (:meth:`_final_pre_plan`), the plan's
+        caches otherwise as without it."""
         inputs = self.gradient_inputs(scene) if inputs is None else inputs
         opts = self.gradient_options(scene, inputs)
         grids = self.grids(scene)
@@ -1077,6 +1079,8 @@ class VolumeRenderer:
             caches = new_caches()
             if self.gradient_skip_cache:
                 caches["skip"] = self.caches["skip"] if opts.tf is not None else self._gradient_skip
+            if reclassified is not None:
+                caches["classified"] = _Given(reclassified)
             if classified is not None:
                 # the forward's caches (its skip flags: pre-classified, the gradient's rule is the forward's,
                 # rcq.march.skip "Gradients", on the same classified values), the classified grid given
@@ -1172,6 +1176,29 @@ class VolumeRenderer:
         # (the one pass's explicit adjoint takes the TF's arrays with at most the Phong coefficients)
         tf_inputs = set(inputs) if set(inputs) <= set(TF_ARRAYS) | set(PHONG_ARRAYS) else None
         return not self._tf_one_pass(opts, tf_inputs, 0)
+
+    def _final_pre_plan(self, scene, inputs: dict) -> MarchPlan:
+        """The gradient plan a pre-classified forward render marches (:meth:`_tf_final_plan`), detached (the same
+        values, no AD graph of the classification), its classified grid kept while the grid, the arrays' values,
+        the options, the lights and the exact view are the same (renders at one TF, as a loop of views or the
+        benchmarks have them, classify once; a fit's new TF every step classifies afresh, as the forward's own
+        cache does then)."""
+        inputs = {k: dr.detach(v) for k, v in inputs.items()}
+        key = None
+        if set(inputs) <= set(TF_ARRAYS) | set(PHONG_ARRAYS):
+            opts = self.gradient_options(scene, inputs)
+            lights, view = self._lights_and_view(scene)
+            key = (self._grid_key, opts.key("classified"),
+                   tuple((k, np.array(inputs[k], dtype=np.float32).tobytes()) for k in sorted(inputs)),
+                   tuple(repr(li) for li in lights), tuple(float(c) for c in view), self.grids(scene)[0].scale)
+        given = self._final_rgba[1] if key is not None and self._final_rgba[0] == key else None
+        plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold, reclassified=given)
+        rgba = getattr(plan.classify, "rgba", None)
+        self._final_rgba = (key, rgba) if key is not None and rgba is not None else (None, None)
+        return plan
+
+    #: :meth:`_final_pre_plan`'s classified grid and its key
+    _final_rgba = (None, None)
 
     #: :meth:`_tf_final_plan`: False, the forward render evaluates the TF from the options' points (the
     #: gradient of the TF's arrays then marches its primal again, as before review82)
@@ -1325,6 +1352,9 @@ class VolumeRenderer:
     #: march: its one kernel scatters the gradient, which a second pass would add again). False: counted every
     #: time (the code before)
     guess_pieces = True
+    #: :attr:`guess_pieces` in the one-pass TF adjoint without kept pieces too (:meth:`backward`, review109);
+    #: False: counted first there (the code before)
+    guess_one_pass = True
     #: how many renders' counts a guess remembers (the torus of benchmarks/review93_frames.py has 3 pieces on
     #: some rays in 13 of 40 frames, 2 in the others: float rounding at its mesh's edges)
     PIECE_MEMORY = 16
@@ -1531,8 +1561,8 @@ class VolumeRenderer:
             # checked after its kernel, the pass run again counted (new sums, the same sampler state) where the
             # guess was low. Not with a Phong coefficient asked: its share goes through AD inside the kernel
             # (review109; before, counted first: a walk read back before the pass)
-            guess_one = (one_pass and pieces is None and self.guess_pieces and tf_inputs is not None
-                         and tf_inputs <= set(TF_ARRAYS))
+            guess_one = (one_pass and pieces is None and self.guess_pieces and self.guess_one_pass
+                         and tf_inputs is not None and tf_inputs <= set(TF_ARRAYS))
             spare = sampler.clone() if guess_one and sampler is not None else sampler
 
             def replay_pass(plan, sampler):
@@ -1762,9 +1792,8 @@ class VolumeRenderer:
             # a gradient of the TF's arrays follows, its primal from this state: the gradient plan's bits
             inputs = self.gradient_inputs(scene) if tf_asked else {}
             if inputs and self._tf_final_plan(scene, inputs):
-                if self.options.order == "pre":  # classified here: detached (the same values, no AD graph)
-                    inputs = {k: dr.detach(v) for k, v in inputs.items()}
-                plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold)
+                plan = (self._final_pre_plan(scene, inputs) if self.options.order == "pre"
+                        else self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold))
                 final["tf_plan"] = True  # (backward takes a TF gradient's state only from it)
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
                                         keep=keep)

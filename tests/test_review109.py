@@ -115,7 +115,10 @@ def _tf_gradient(scene, monkeypatch, counter, primal_rays=True, before_backward=
     dr.backward(dr.sum(img * _weights(), axis=None))
     count = n[0]
     monkeypatch.undo()
-    return np.array(img), [np.array(dr.grad(params[k])) for k in KEYS], count
+    grads = [np.array(dr.grad(params[k])) for k in KEYS]
+    for k in KEYS:  # (a second gradient of the same scene starts from 0)
+        dr.set_grad(params[k], 0)
+    return np.array(img), grads, count
 
 
 U = 2.0 ** -24  # float32's unit roundoff
@@ -232,3 +235,46 @@ def test_a_low_guess_in_the_one_pass_would_drop_a_piece(one_thread, monkeypatch,
     _, grad_g, _ = _tf_gradient(scene, monkeypatch, lambda mp: [0], primal_rays=False, before_backward=wrong)
     _, grad_c, _ = _tf_gradient(other, monkeypatch, lambda mp: [0], primal_rays=False)
     assert max(float(np.abs(a - b).max()) for a, b in zip(grad_g, grad_c, strict=True)) > 1e-3
+
+
+def test_the_forward_renders_classified_grid_follows_the_tf(one_thread, monkeypatch, tmp_path):
+    """The pre-classified Goss/Phong forward render keeps the gradient plan's classified grid while the TF's arrays,
+    the options, the lights and the view are the same (a second gradient at one TF classifies no more), and
+    classifies afresh when a fit's step changes them: a TF fit's two steps (the colours scaled by 0.5 between them
+    through ``params.update()``) give the images and gradients of a scene loaded afresh at each TF, bit for bit,
+    and the second render at an unchanged TF is the first's bit for bit with no classification of its own
+    (``classified_lookup`` not called)."""
+    import rcq.renderer as renderer
+
+    calls = [0]
+    classify = renderer.classified_lookup
+
+    def counted(*a, **k):
+        calls[0] += 1
+        return classify(*a, **k)
+
+    opts = dict(order="pre", interpolation="goss", shading="phong")
+    scene = _scene("box", tmp_path, **opts)
+    first = _tf_gradient(scene, monkeypatch, _traces)
+    monkeypatch.setattr(renderer, "classified_lookup", counted)
+    in_render = []
+    again = _tf_gradient(scene, monkeypatch, _traces, before_backward=lambda: in_render.append(calls[0]))
+    assert in_render == [0]  # the render classified nothing (its backward classifies, attached, as before)
+    assert np.array_equal(again[0], first[0])
+    assert all(np.array_equal(a, b) for a, b in zip(again[1], first[1], strict=True))
+
+    def halve(s):
+        params = mi.traverse(s)
+        params[KEYS[0]] = params[KEYS[0]] * 0.5  # (exact in float32)
+        params.update()
+
+    for k in KEYS:
+        dr.disable_grad(mi.traverse(scene)[k])
+    halve(scene)
+    stepped = _tf_gradient(scene, monkeypatch, _traces)
+    fresh = _scene("box", tmp_path, **opts)
+    halve(fresh)
+    expect = _tf_gradient(fresh, monkeypatch, _traces)
+    assert not np.array_equal(stepped[0], first[0])
+    assert np.array_equal(stepped[0], expect[0])
+    assert all(np.array_equal(a, b) for a, b in zip(stepped[1], expect[1], strict=True))
