@@ -1347,10 +1347,11 @@ class VolumeRenderer:
     #: image bit for bit. A guess below the count (a camera moved so that rays cross a torus's tube twice)
     #: renders again, counted. Checked so too (review97): the plugin's ``render_forward`` (after the derivative's
     #: kernel, the parameters' tangents set again for a second derivative) and :meth:`backward`'s primal march
-    #: (after its kernel, before the replay adds to a gradient); counted first still: an outer integrator's
-    #: render (aov, moment: no raycast code runs after its kernel) and the one-pass TF adjoint (no primal
-    #: march: its one kernel scatters the gradient, which a second pass would add again). False: counted every
-    #: time (the code before)
+    #: (after its kernel, before the replay adds to a gradient), and the one-pass TF adjoint without kept pieces
+    #: (after its kernel, whose sums are its own until after it: review109, :attr:`guess_one_pass`); counted
+    #: first still: an outer integrator's render (aov, moment: no raycast code runs after its kernel, which
+    #: Mitsuba's render of the outer integrator leaves lazy to mi.render's caller). False: counted every time
+    #: (the code before)
     guess_pieces = True
     #: :attr:`guess_pieces` in the one-pass TF adjoint without kept pieces too (:meth:`backward`, review109);
     #: False: counted first there (the code before)
