@@ -243,7 +243,8 @@ def test_the_forward_renders_classified_grid_follows_the_tf(one_thread, monkeypa
     classifies afresh when a fit's step changes them: a TF fit's two steps (the colours scaled by 0.5 between them
     through ``params.update()``) give the images and gradients of a scene loaded afresh at each TF, bit for bit,
     and the second render at an unchanged TF is the first's bit for bit with no classification of its own
-    (``classified_lookup`` not called)."""
+    (``classified_lookup`` not called). (The code before passes too: its forward used its own classified cache. This
+    guards review109's cache: with it taken out the render classifies again, 1 call, as measured.)"""
     import rcq.renderer as renderer
 
     calls = [0]
@@ -278,3 +279,41 @@ def test_the_forward_renders_classified_grid_follows_the_tf(one_thread, monkeypa
     assert not np.array_equal(stepped[0], first[0])
     assert np.array_equal(stepped[0], expect[0])
     assert all(np.array_equal(a, b) for a, b in zip(stepped[1], expect[1], strict=True))
+
+
+def test_a_pre_classified_gradient_of_the_tf_and_the_data_replays_too(one_thread, monkeypatch, tmp_path):
+    """The TF's colours and opacities and the grid's data asked together of a pre-classified trilinear render (the
+    forward's classified grid cannot serve: its values change with the data): before, the backward pass marched its
+    primal and replayed (2 marches); now the render marches the gradient plan and the backward replays from its
+    state (1). The three gradients equal the code before's bit for bit."""
+    data = "medium_shape.interior_medium.sigma_t.data"
+    out = []
+    for kept in (True, False):
+        scene = _scene("box", tmp_path, order="pre")
+        scene.integrator().renderer.tf_final_plan = kept
+        params = mi.traverse(scene)
+        params.keep([*KEYS, data])
+        for k in (*KEYS, data):
+            dr.enable_grad(params[k])
+        params.update()
+        img = mi.render(scene, params, seed=4)
+        dr.eval(img)
+        n = _traces(monkeypatch)
+        dr.backward(dr.sum(img * _weights(), axis=None))
+        marches = n[0]
+        monkeypatch.undo()
+        out.append((np.array(img), [np.array(dr.grad(params[k])) for k in (*KEYS, data)], marches))
+    (img_k, grad_k, m_k), (img_b, grad_b, m_b) = out
+    assert (m_k, m_b) == (1, 2)
+    assert all(float(np.abs(g).max()) > 1e-4 for g in grad_b)
+    for a, b in zip(grad_k, grad_b, strict=True):
+        assert np.array_equal(a, b), float(np.abs(a - b).max())
+    # the TF formulas' rounding as in the Goss/Phong test, unshaded: |dC| <= 7u (1 + n) (colours and sky <= 1),
+    # n the most samples a ray took
+    scene = _scene("box", tmp_path, order="pre")
+    R = scene.integrator().renderer
+    R.count_samples = True
+    mi.render(scene, seed=4)
+    n = int(np.max(np.array(R.last_steps)))
+    assert n > 4
+    assert float(np.abs(img_k - img_b).max()) <= 7 * U * (1 + n), (float(np.abs(img_k - img_b).max()), n)
