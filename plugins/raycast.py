@@ -669,10 +669,14 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             # the outer integrator, after this returns, and no code of raycast's runs after it to read a guess's
             # count and render again, so a guess cannot be checked; _piece_checks is None here)
             self.renderer.sensor = noted
+        # not within raycast's own render (an outer integrator's): a shaped medium's pieces walked first, read back
+        # with their count, then marched (VolumeRenderer.walk_first)
+        self.renderer._walk_first = not getattr(self._rendering, "depth", 0)
         try:
             L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True,
                                                   final=final, state=self._keeping)
         finally:
+            self.renderer._walk_first = False
             if noted:
                 self.renderer.sensor = None
         if self._finals is not None:

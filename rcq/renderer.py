@@ -1353,6 +1353,12 @@ class VolumeRenderer:
     #: Mitsuba's render of the outer integrator leaves lazy to mi.render's caller). False: counted every time
     #: (the code before)
     guess_pieces = True
+    #: an outer integrator's render (``aov``, ``moment``: :attr:`_walk_first`, set by the plugin's ``sample``)
+    #: walks a shaped medium's pieces in a kernel of its own and marches them read back, not counted first and
+    #: walked again in the march (review109); False: counted first there (the code before)
+    walk_first = True
+    #: set while an outer integrator's render calls :meth:`sample` (no check can follow its kernel)
+    _walk_first = False
     #: :attr:`guess_pieces` in the one-pass TF adjoint without kept pieces too (:meth:`backward`, review109);
     #: False: counted first there (the code before)
     guess_one_pass = True
@@ -1368,6 +1374,20 @@ class VolumeRenderer:
         if self._piece_checks is not None and self.guess_pieces:
             seen = self._piece_counts.get(key)
             guess = max(seen) if seen else (1 if convex_shape(g.shape) else None)
+        if guess is None and self._walk_first and self.walk_first:
+            # no check can follow (an outer integrator's render): the pieces walked in a kernel of their own, up to
+            # the most remembered (else 1 for a convex shape, 2 otherwise), read back with their count, and marched
+            # as evaluated arrays where they are all of them, trimmed to the count (the pieces the counted walk
+            # gives, the same bits): one walk, not a count's and then the march's own (review109)
+            seen = self._piece_counts.get(key)
+            most = max(seen) if seen else (1 if convex_shape(g.shape) else 2)
+            intervals, count = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0,
+                                                k_max=most, counts=True)
+            dr.eval(intervals, count)
+            k = most_pieces(count)
+            if k <= most:
+                self._remember_pieces(key, k)
+                return intervals[:k]
         if guess is None:
             intervals = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
             self._remember_pieces(key, len(intervals))

@@ -317,3 +317,66 @@ def test_a_pre_classified_gradient_of_the_tf_and_the_data_replays_too(one_thread
     n = int(np.max(np.array(R.last_steps)))
     assert n > 4
     assert float(np.abs(img_k - img_b).max()) <= 7 * U * (1 + n), (float(np.abs(img_k - img_b).max()), n)
+
+
+
+def _outer_scene(kind, tmp_path, outer):
+    """``(scene, raycast)``: the medium of :func:`_scene` in physical mode (absorbing, scale 3) in shape ``kind``,
+    rendered by ``outer`` (``moment`` or ``aov`` with a depth channel) around a raycast integrator (returned)."""
+    inner = mi.load_dict({"type": "raycast"})
+    d = {"type": "moment"} if outer == "moment" else {"type": "aov", "aovs": "dd:depth"}
+    d["inner"] = inner
+    shape = _held(kind, tmp_path)
+    shape["bsdf"] = {"type": "null"}
+    data = np.random.default_rng(11).uniform(0, 1, (9, 10, 8)).astype(np.float32)
+    shape["interior"] = {"type": "heterogeneous", "albedo": 0.0, "scale": 3.0,
+                         "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                                     "to_world": T().rotate([1, 0, 0], 20).rotate([0, 1, 0], 30)
+                                     .translate([-0.8, -0.8, -0.8]).scale(1.6)}}
+    scene = mi.load_dict({
+        "type": "scene", "integrator": d,
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0.4, 0.5, 3.4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": W, "height": H, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 2}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": [1.0, 0.8, 0.6]}},
+        "medium_shape": shape})
+    return scene, inner
+
+
+# (outer integrator, shape, the remembered count made 1 (low) before the render, walks now, walks counted first)
+OUTER = [("moment", "sphere", False, 1, 2), ("moment", "cube", False, 1, 2), ("moment", "torus", False, 1, 2),
+         ("moment", "torus", True, 3, 2), ("aov", "cube", False, 2, 3), ("aov", "torus", False, 3, 4)]
+
+
+@pytest.mark.parametrize("outer,kind,low,walks,counted", OUTER,
+                         ids=["moment sphere", "moment cube mesh", "moment torus mesh", "moment torus, 1 remembered",
+                              "aov cube mesh", "aov torus mesh"])
+def test_an_outer_integrators_render_walks_a_shaped_medium_once(monkeypatch, tmp_path, outer, kind, low, walks,
+                                                                  counted):
+    """A user renders raycast inside Mitsuba's ``moment`` (or ``aov``, which renders raycast's own image, then its
+    channels through raycast's ``sample``) with the medium in a sphere, a turned cube mesh or a torus mesh. Before,
+    each ``sample`` call counted the rays' pieces first (a walk read back) and walked them again inside the march's
+    kernel (moment: 2 walks; aov: 3, raycast's own render guessing its pieces, 4 on the torus, whose first render
+    counts: nothing remembered, not convex). No raycast code runs after the outer
+    integrator's kernel, so no guess can be checked; now the pieces are walked in a kernel of their own up to the
+    most remembered (1 for a convex shape, 2 otherwise, where none is), read back with their count and marched as
+    they are, trimmed to the count (moment: 1 walk; aov: 2, 3 on the torus). Where the count exceeds that (the torus's 2 pieces with
+    1 remembered after a first frame) it counts and walks again as before (3). The image equals the counted one bit
+    for bit."""
+    images = []
+    for first in (True, False):
+        scene, inner = _outer_scene(kind, tmp_path, outer)
+        inner.renderer.walk_first = first
+        if low:
+            mi.render(scene, seed=0)  # a first frame: its count remembered, then made 1
+            for seen in inner.renderer._piece_counts.values():
+                seen.clear()
+                seen.append(1)
+        n = _walks(monkeypatch)
+        images.append((np.array(mi.render(scene, seed=3)), n[0]))
+        monkeypatch.undo()
+    (img_w, walks_w), (img_c, walks_c) = images
+    assert (walks_w, walks_c) == (walks, counted)
+    assert float(np.abs(img_c[..., :3]).max()) > 0.1
+    assert np.array_equal(img_w, img_c)
