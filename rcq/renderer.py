@@ -1350,8 +1350,8 @@ class VolumeRenderer:
     #: (after its kernel, before the replay adds to a gradient), and the one-pass TF adjoint without kept pieces
     #: (after its kernel, whose sums are its own until after it: review109, :attr:`guess_one_pass`); counted
     #: first still: an outer integrator's render (aov, moment: no raycast code runs after its kernel, which
-    #: Mitsuba's render of the outer integrator leaves lazy to mi.render's caller). False: counted every time
-    #: (the code before)
+    #: Mitsuba's render of the outer integrator leaves lazy to mi.render's caller; there the pieces are walked
+    #: and read back once, :attr:`walk_first`). False: counted every time (the code before)
     guess_pieces = True
     #: an outer integrator's render (``aov``, ``moment``: :attr:`_walk_first`, set by the plugin's ``sample``)
     #: walks a shaped medium's pieces in a kernel of its own and marches them read back, not counted first and

@@ -361,9 +361,9 @@ def test_an_outer_integrators_render_walks_a_shaped_medium_once(monkeypatch, tmp
     counts: nothing remembered, not convex). No raycast code runs after the outer
     integrator's kernel, so no guess can be checked; now the pieces are walked in a kernel of their own up to the
     most remembered (1 for a convex shape, 2 otherwise, where none is), read back with their count and marched as
-    they are, trimmed to the count (moment: 1 walk; aov: 2, 3 on the torus). Where the count exceeds that (the torus's 2 pieces with
-    1 remembered after a first frame) it counts and walks again as before (3). The image equals the counted one bit
-    for bit."""
+    they are, trimmed to the count (moment: 1 walk; aov: 2, 3 on the torus). Where the count exceeds that (the
+    torus's 2 pieces with 1 remembered after a first frame) it counts and walks again as before (3). The image
+    equals the counted one bit for bit."""
     images = []
     for first in (True, False):
         scene, inner = _outer_scene(kind, tmp_path, outer)
