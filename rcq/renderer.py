@@ -1039,7 +1039,7 @@ class VolumeRenderer:
         return out
 
     def gradient_plan(self, scene, inputs: dict | None = None, padded_leaf: bool = False,
-                      classified=None) -> MarchPlan:
+                      classified=None, reclassified=None) -> MarchPlan:
         """The march's pieces with the parameters in ``inputs`` (default: :meth:`gradient_inputs`)
         attached: the lookup gathers from the scene's own tensor, the medium's
         scale, the TF's colours and opacities and the Phong coefficients are
@@ -1057,7 +1057,9 @@ class VolumeRenderer:
 
         ``classified`` (pre-classified order): a classified grid to march instead of classifying afresh
         with the TF attached (:meth:`_classified_for_gradient`: the forward render's, where the TF's
-        adjoint through the classification is written out and needs only its values)."""
+        adjoint through the classification is written out and needs only its values).
+        ``reclassified``: the classified grid this very plan made before (:meth:`_final_pre_plan`), the plan's
+        caches otherwise as without it."""
         inputs = self.gradient_inputs(scene) if inputs is None else inputs
         opts = self.gradient_options(scene, inputs)
         grids = self.grids(scene)
@@ -1082,6 +1084,8 @@ class VolumeRenderer:
             caches = new_caches()
             if self.gradient_skip_cache:
                 caches["skip"] = self.caches["skip"] if opts.tf is not None else self._gradient_skip
+            if reclassified is not None:
+                caches["classified"] = _Given(reclassified)
             if classified is not None:
                 # the forward's caches (its skip flags: pre-classified, the gradient's rule is the forward's,
                 # rcq.march.skip "Gradients", on the same classified values), the classified grid given
@@ -1203,15 +1207,46 @@ class VolumeRenderer:
         gradient plan (:meth:`gradient_plan`, detached: the TF evaluated by :meth:`LinearTF.eval_arrays` from
         the traversed float32 arrays, the backward's primal bits) and keeps its final state, where the TF is
         post-classified and the backward pass would march a primal first (:meth:`_tf_one_pass`: not for any
-        number of rays); elsewhere the forward render is the ordinary one (:attr:`tf_final_plan` off too)."""
+        number of rays); elsewhere the forward render is the ordinary one (:attr:`tf_final_plan` off too).
+        Pre-classified where the gradient plan classifies the grid afresh with the TF attached (Goss with Phong,
+        and the other cases :meth:`_classified_for_gradient` declines): the forward render classifies it with the
+        same formula from the same arrays (detached) and marches that, so that the backward pass replays from its
+        state instead of marching its primal again (review109)."""
         if not (self.tf_final_plan and set(inputs) & set(TF_ARRAYS)):
             return False
         opts = self.gradient_options(scene, inputs)
-        if opts.order != "post" or opts.tf is None:
+        if opts.tf is None:
+            return False
+        if opts.order == "pre":
+            return self._classified_for_gradient(scene, inputs) is None
+        if opts.order != "post":
             return False
         # (the one pass's explicit adjoint takes the TF's arrays with at most the Phong coefficients)
         tf_inputs = set(inputs) if set(inputs) <= set(TF_ARRAYS) | set(PHONG_ARRAYS) else None
         return not self._tf_one_pass(opts, tf_inputs, 0)
+
+    def _final_pre_plan(self, scene, inputs: dict) -> MarchPlan:
+        """The gradient plan a pre-classified forward render marches (:meth:`_tf_final_plan`), detached (the same
+        values, no AD graph of the classification), its classified grid kept while the grid, the arrays' values,
+        the options, the lights and the exact view are the same (renders at one TF, as a loop of views or the
+        benchmarks have them, classify once; a fit's new TF every step classifies afresh, as the forward's own
+        cache does then)."""
+        inputs = {k: dr.detach(v) for k, v in inputs.items()}
+        key = None
+        if set(inputs) <= set(TF_ARRAYS) | set(PHONG_ARRAYS):
+            opts = self.gradient_options(scene, inputs)
+            lights, view = self._lights_and_view(scene)
+            key = (self._grid_key, opts.key("classified"),
+                   tuple((k, np.array(inputs[k], dtype=np.float32).tobytes()) for k in sorted(inputs)),
+                   tuple(repr(li) for li in lights), tuple(float(c) for c in view), self.grids(scene)[0].scale)
+        given = self._final_rgba[1] if key is not None and self._final_rgba[0] == key else None
+        plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold, reclassified=given)
+        rgba = getattr(plan.classify, "rgba", None)
+        self._final_rgba = (key, rgba) if key is not None and rgba is not None else (None, None)
+        return plan
+
+    #: :meth:`_final_pre_plan`'s classified grid and its key
+    _final_rgba = (None, None)
 
     #: :meth:`_tf_final_plan`: False, the forward render evaluates the TF from the options' points (the
     #: gradient of the TF's arrays then marches its primal again, as before review82)
@@ -1360,11 +1395,21 @@ class VolumeRenderer:
     #: image bit for bit. A guess below the count (a camera moved so that rays cross a torus's tube twice)
     #: renders again, counted. Checked so too (review97): the plugin's ``render_forward`` (after the derivative's
     #: kernel, the parameters' tangents set again for a second derivative) and :meth:`backward`'s primal march
-    #: (after its kernel, before the replay adds to a gradient); counted first still: an outer integrator's
-    #: render (aov, moment: no raycast code runs after its kernel) and the one-pass TF adjoint (no primal
-    #: march: its one kernel scatters the gradient, which a second pass would add again). False: counted every
-    #: time (the code before)
+    #: (after its kernel, before the replay adds to a gradient), and the one-pass TF adjoint without kept pieces
+    #: (after its kernel, whose sums are its own until after it: review109, :attr:`guess_one_pass`); counted
+    #: first still: an outer integrator's render (aov, moment: no raycast code runs after its kernel, which
+    #: Mitsuba's render of the outer integrator leaves lazy to mi.render's caller; there the pieces are walked
+    #: and read back once, :attr:`walk_first`). False: counted every time (the code before)
     guess_pieces = True
+    #: an outer integrator's render (``aov``, ``moment``: :attr:`_walk_first`, set by the plugin's ``sample``)
+    #: walks a shaped medium's pieces in a kernel of its own and marches them read back, not counted first and
+    #: walked again in the march (review109); False: counted first there (the code before)
+    walk_first = True
+    #: set while an outer integrator's render calls :meth:`sample` (no check can follow its kernel)
+    _walk_first = False
+    #: :attr:`guess_pieces` in the one-pass TF adjoint without kept pieces too (:meth:`backward`, review109);
+    #: False: counted first there (the code before)
+    guess_one_pass = True
     #: how many renders' counts a guess remembers (the torus of benchmarks/review93_frames.py has 3 pieces on
     #: some rays in 13 of 40 frames, 2 in the others: float rounding at its mesh's edges)
     PIECE_MEMORY = 16
@@ -1377,6 +1422,20 @@ class VolumeRenderer:
         if self._piece_checks is not None and self.guess_pieces:
             seen = self._piece_counts.get(key)
             guess = max(seen) if seen else (1 if convex_shape(g.shape) else None)
+        if guess is None and self._walk_first and self.walk_first:
+            # no check can follow (an outer integrator's render): the pieces walked in a kernel of their own, up to
+            # the most remembered (else 1 for a convex shape, 2 otherwise), read back with their count, and marched
+            # as evaluated arrays where they are all of them, trimmed to the count (the pieces the counted walk
+            # gives, the same bits): one walk, not a count's and then the march's own (review109)
+            seen = self._piece_counts.get(key)
+            most = max(seen) if seen else (1 if convex_shape(g.shape) else 2)
+            intervals, count = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0,
+                                                k_max=most, counts=True)
+            dr.eval(intervals, count)
+            k = most_pieces(count)
+            if k <= most:
+                self._remember_pieces(key, k)
+                return intervals[:k]
         if guess is None:
             intervals = medium_intervals(scene, g.shape, g.medium, ray.o, ray.d, ray.maxt, active, inside0)
             self._remember_pieces(key, len(intervals))
@@ -1584,47 +1643,71 @@ class VolumeRenderer:
             # instead of walking the shape again (a second count, read back before the replay's kernel)
             if pieces is None and keep.get("intervals") is not None:
                 pieces = keep["intervals"]
-            replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
-                            T, drop_rest=drop_rest)
-            attached = plan.grid.lookup
-            # TF mode by cells: post-classified by a linear TF of the value alone (its slopes: the explicit
-            # derivative; a gradient stencil, Phong's, stays with AD)
-            tf_cells = (self.tf_by_cells and colour and plan.opts.order == "post"
-                        and not plan.opts.needs_gradient and getattr(plan.classify, "with_slopes", None) is not None)
-            rgba = None
-            if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
-                rgba = plan.classify.rgba
-                goss = plan.opts.interpolation == "goss"
-                classify = explicit_pre_classifier(rgba, goss)
-                direct = None
-                if self.pre_direct and tf_inputs <= set(TF_ARRAYS):
-                    tf = plan.opts.tf  # the classification's adjoint at the replay's flush (no grid of gradients)
-                    lights, view = self._lights_and_view(scene)
-                    v, m = self._padded_values(plan.grid, plan.opts, lights, view)
-                    direct = self._voxel_segments(plan, tf, v, m, rgba, goss, classified is not None)
-                replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
-                                       absolute=self.tf_explicit_absolute, direct=direct)
-                plan = dataclasses.replace(plan, classify=classify)
-            elif tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
-                tf = plan.opts.tf
-                replay.tf = TFAdjoint(tf.points.shape[0], drop=self.tf_explicit_drop,
-                                      absolute=self.tf_explicit_absolute, one_pass=one_pass,
-                                      drop_q=self.tf_one_pass_drop_q, alpha="tf_points_alpha" in tf_inputs)
-                lights, _ = self._lights_and_view(scene)
-                plan = dataclasses.replace(plan, classify=explicit_classifier(plan.grid, plan.opts, lights, tf._tf,
-                                                                              tf._color, tf._alpha))
-            elif self.by_cells and (not colour or tf_cells) and set(inputs) == {"sigma_t.data"} \
-                    and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
-                # physical absorption or TF mode: the explicit adjoint, gathered per cell (Replay.by_cells), from
-                # the detached lookup (the same float32 values, padded the same way)
-                # the replay indexes cells row by row (not rcq.volume.packed's bricks): the attached lookup's
-                # padded array, detached (the same float32 values, already on the device)
-                rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
-                # about f samples per voxel along the box's longest side per ray (packed_pays' estimate)
-                samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
-                replay.by_cells(rows, packed=self.packed_cells, samples=samples)
-                plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
-            self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay, intervals=pieces)
+            # the one pass of the TF adjoint with no pieces kept (primal_rays=False, render_backward called
+            # directly): its kernel scatters into the adjoint's own sums (TFAdjoint.grad), which reach the
+            # traversed arrays only after it; so its pieces are guessed as the primal march guesses them and
+            # checked after its kernel, the pass run again counted (new sums, the same sampler state) where the
+            # guess was low. Not with a Phong coefficient asked: its share goes through AD inside the kernel
+            # (review109; before, counted first: a walk read back before the pass)
+            guess_one = (one_pass and pieces is None and self.guess_pieces and self.guess_one_pass
+                         and tf_inputs is not None and tf_inputs <= set(TF_ARRAYS))
+            spare = sampler.clone() if guess_one and sampler is not None else sampler
+
+            def replay_pass(plan, sampler):
+                """The replay (its adjoints' sums, the plan it marched, the classified grid pre-classified)."""
+                replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
+                                T, drop_rest=drop_rest)
+                attached = plan.grid.lookup
+                # TF mode by cells: post-classified by a linear TF of the value alone (its slopes: the explicit
+                # derivative; a gradient stencil, Phong's, stays with AD)
+                tf_cells = (self.tf_by_cells and colour and plan.opts.order == "post" and not plan.opts.needs_gradient
+                            and getattr(plan.classify, "with_slopes", None) is not None)
+                rgba = None
+                if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
+                    rgba = plan.classify.rgba
+                    goss = plan.opts.interpolation == "goss"
+                    classify = explicit_pre_classifier(rgba, goss)
+                    direct = None
+                    if self.pre_direct and tf_inputs <= set(TF_ARRAYS):
+                        tf = plan.opts.tf  # the classification's adjoint at the replay's flush (no grid of gradients)
+                        lights, view = self._lights_and_view(scene)
+                        v, m = self._padded_values(plan.grid, plan.opts, lights, view)
+                        direct = self._voxel_segments(plan, tf, v, m, rgba, goss, classified is not None)
+                    replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
+                                           absolute=self.tf_explicit_absolute, direct=direct)
+                    plan = dataclasses.replace(plan, classify=classify)
+                elif tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
+                    tf = plan.opts.tf
+                    replay.tf = TFAdjoint(tf.points.shape[0], drop=self.tf_explicit_drop,
+                                          absolute=self.tf_explicit_absolute, one_pass=one_pass,
+                                          drop_q=self.tf_one_pass_drop_q, alpha="tf_points_alpha" in tf_inputs)
+                    lights, _ = self._lights_and_view(scene)
+                    plan = dataclasses.replace(plan, classify=explicit_classifier(plan.grid, plan.opts, lights, tf._tf,
+                                                                                  tf._color, tf._alpha))
+                elif self.by_cells and (not colour or tf_cells) and set(inputs) == {"sigma_t.data"} \
+                        and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
+                    # physical absorption or TF mode: the explicit adjoint, gathered per cell (Replay.by_cells), from
+                    # the detached lookup (the same float32 values, padded the same way)
+                    # the replay indexes cells row by row (not rcq.volume.packed's bricks): the attached lookup's
+                    # padded array, detached (the same float32 values, already on the device)
+                    rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
+                    # about f samples per voxel along the box's longest side per ray (packed_pays' estimate)
+                    samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
+                    replay.by_cells(rows, packed=self.packed_cells, samples=samples)
+                    plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=rows))
+                self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay, intervals=pieces)
+                return replay, plan, attached, rgba
+
+            self._piece_checks = [] if guess_one else None
+            try:
+                replay, replay_plan, attached, rgba = replay_pass(plan, sampler)
+                if self._piece_checks:  # (a medium in a shape walked: its count scheduled with the pass)
+                    dr.eval(replay.tf.grad)  # the pass's kernel, the count with it
+                    if not self.pieces_as_guessed():
+                        replay, replay_plan, attached, rgba = replay_pass(plan, spare)  # counted
+            finally:
+                self._piece_checks = None
+            plan = replay_plan
             # the classification's adjoint: written out where only the TF is asked and it is unshaded (with
             # Phong the written-out pass recomputes every voxel's gradient: measured no faster than AD's)
             if rgba is not None and replay.tf.direct is None and not (tf_inputs <= set(TF_ARRAYS)
@@ -1797,7 +1880,8 @@ class VolumeRenderer:
             # a gradient of the TF's arrays follows, its primal from this state: the gradient plan's bits
             inputs = self.gradient_inputs(scene) if tf_asked else {}
             if inputs and self._tf_final_plan(scene, inputs):
-                plan = self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold)
+                plan = (self._final_pre_plan(scene, inputs) if self.options.order == "pre"
+                        else self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold))
                 final["tf_plan"] = True  # (backward takes a TF gradient's state only from it)
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
                                         keep=keep)
