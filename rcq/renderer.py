@@ -418,6 +418,19 @@ def _check_differentiable(opts, inputs: dict) -> None:
         raise OptionError(f"a gradient of {', '.join(phong_asked)} needs shading='phong'")
 
 
+def _check_piecewise_constant(opts, inputs: dict) -> None:
+    """OptionError for the grid's data asked of a ``window`` TF, unshaded and resampled (``post``, ``pre``): its
+    colour and opacity are constant inside the window and outside it, so the image's derivative with respect to
+    the data is 0 almost everywhere (review105: ``dr.backward`` gave an all-zero gradient, ``dr.forward`` Dr.Jit's
+    "the argument does not depend on the input variable(s)"). ``order='preintegrated'`` integrates it over each
+    segment (continuous in the ends' values) and Phong's normals follow the data: both are left to differentiate."""
+    if ("sigma_t.data" in inputs and getattr(opts.tf, "kind", None) == "window" and opts.shading == "none"
+            and opts.order in ("post", "pre")):
+        raise OptionError("a gradient of 'sigma_t.data' through tf='window' is 0 almost everywhere (its colour and "
+                          "opacity are constant inside the window and outside it): use tf='linear' with ramps at "
+                          "the window's edges (tf_points), order='preintegrated', or shading='phong'")
+
+
 def _check_tf_arrays(opts, inputs: dict) -> None:
     """OptionError where an asked TF array (or Phong coefficient) does not hold the TF (the coefficient) the
     image is rendered with: the gradient
@@ -1106,6 +1119,7 @@ class VolumeRenderer:
                     "the TF on the integrator (no volume_tf) to differentiate it")
             opts = opts.for_volume(grid.shape_id)  # the TF the image is rendered with
         _check_tf_arrays(opts, inputs)
+        _check_piecewise_constant(opts, inputs)
         if "sigma_t.value.value" in inputs:
             raise OptionError("gradients of a homogeneous medium's sigma_t (or a constvolume's) are not "
                               "supported: use a 'gridvolume' sigma_t (one voxel is enough)")

@@ -1,0 +1,505 @@
+r"""review105: issue 17's gradients taken as a Mitsuba user takes them, checked afresh.
+
+The user's steps: ``params = mi.traverse(scene)``, ``dr.enable_grad(params[key])``, ``params.update()``,
+``img = mi.render(scene, params, spp=n, seed=s)``; reverse mode ``dr.backward(sum(W * img))`` and
+``dr.grad(params[key])``; forward mode ``dr.set_grad(params[key], u)`` before the render and
+``dr.forward_to(img)`` (or ``dr.forward(params[key])``, the direction of ones) and ``dr.grad(img)``.
+For a random weight image W and a random direction u, the three numbers compared are
+
+* fwd = sum(W * dimg/du) (forward mode),
+* rev = sum(u * dL/dx) (reverse mode), L = sum(W * img),
+* fd = (L(x + h u) - L(x - h u)) / (2 h), central differences of the float32 image ``mi.render`` gives,
+  with the same seed (the same rays and jitter).
+
+No float64 twin of ``mi.render`` exists (Mitsuba's pip wheel has no double variant, and
+:func:`rcq.march.march_ref.march_ref` takes rays, not a sensor, sampler and reconstruction filter), so the
+finite differences are of the float32 render, and their step and tolerance are derived here:
+
+* truncation: the loss is smooth where the scene is chosen clear of kinks (no early termination, a linear
+  TF of two points over data inside (0, 1), so no sample crosses a control point); its error is
+  h^2 |L'''| / 6, measured from the spread of D(h) between h = 4e-3, 2e-3 and 1e-3: at most 2e-4 of |L'|
+  (the largest, the Phong coefficients' and Goss's data), so at h = 1e-3 below 5e-5;
+* rounding: each pixel is a float32 sum of some tens of samples (relative rounding about 1e-6); the loss
+  difference over 2h carries it as about 1e-6 |L| / (2h) where the two renders' roundings were unrelated.
+  They are not unrelated (the same rays, the same arithmetic, inputs 1e-3 apart), and the colours' FD, whose
+  loss is linear in them (no truncation at all), measures the rounding's share: at most 3e-5 of |L'| here;
+* so TOL_FD = 1e-3 of max(|fd|, |grad|): 5 times the largest error measured (1.5e-4, the data of a
+  post-classified TF) and well below the error of a wrong adjoint (a term of the chain left out errs by
+  1e-2 and more: tests/test_gradients.py's ``drop_rest`` by 0.1).
+
+Forward and reverse mode differentiate the same float32 image by different arithmetic (a tangent carried
+through the march against an adjoint replayed from its end), so they agree to float32 rounding, not
+bit for bit: TOL_FR = 2e-5 (the largest measured, 9e-7, Phong's diffuse coefficient, and 2.3e-6 for
+``order='preintegrated'``, whose table lookup's derivative is a cancelling sum of four corners times N).
+
+Where the scene is not smooth, what is checked is said at the case (early termination moves its cut by
+whole segments; the environment's single scattering differentiates an independent image; a voxel at 0 in
+physical mode gets the clamped side's derivative). The measured errors are printed by ``-s``.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.errors import OptionError
+from tests.conftest import grid_scene
+
+T = mi.ScalarTransform4f
+DATA = "sigma_t.data"
+PTS = "0 0.1 0.2 0.9 0.05; 0.35 0.9 0.4 0.1 0.5; 0.7 0.3 0.8 0.5 0.25; 1 0.95 0.9 0.2 0.9"
+TF2 = "0 0.1 0.2 0.9 0.0; 1 0.95 0.9 0.2 0.9"  # linear over [0, 1]: no kink for data inside (0, 1)
+TFE = "0 0 0 0 0; 0.2 0.1 0.2 0.9 0.0; 1 0.95 0.9 0.2 0.9"  # opacity 0 up to 0.2: empty blocks at 0
+WINDOW = {"tf": "window", "tf_lo": 0.3, "tf_hi": 0.6, "tf_alpha": 0.3}
+SUN = {"type": "directional", "direction": [0.3, -0.5, -1.0], "irradiance": {"type": "rgb", "value": [1.5, 1.4, 1.2]}}
+TOL_FD = 1e-3
+TOL_FR = 2e-5
+H = 1e-3
+
+_RNG = np.random.default_rng(5)
+SMOOTH = _RNG.uniform(0.05, 0.95, (6, 7, 8)).astype(np.float32)
+RANDOM = np.random.default_rng(1).uniform(0, 1, (6, 7, 8)).astype(np.float32)
+BLOCKS = _RNG.uniform(0.3, 0.95, (8, 8, 16)).astype(np.float32)
+BLOCKS[:, :, :8] = 0.0  # one 8^3 block empty beside a full one
+# every value inside a window [0.2, 0.7] (0.28 to 0.62): a ramp with a small wave, its gradient nowhere near 0
+_Z, _Y, _X = np.meshgrid(*(np.linspace(-1, 1, n) for n in (6, 7, 8)), indexing="ij")
+WIDE = (0.45 + 0.1 * _X + 0.05 * _Y + 0.02 * np.sin(2.0 * _Z + 1.3 * _Y)).astype(np.float32)
+AT_POINT = SMOOTH.copy()
+AT_POINT.flat[::3] = 0.35  # a third of the voxels exactly at PTS's second control point
+
+
+def _persp(res=(16, 16), rfilter="box", spp=1, crop=None, origin=(0.6, 0.8, 4.0)):
+    film = {"type": "hdrfilm", "width": res[0], "height": res[1]}
+    if rfilter:
+        film["rfilter"] = {"type": rfilter}
+    film.update(crop or {})
+    pose = T().look_at(origin=list(origin), target=[0, 0, 0], up=[0, 1, 0])
+    return {"type": "perspective", "fov": 40, "to_world": pose, "film": film,
+            "sampler": {"type": "independent", "sample_count": spp}}
+
+
+def _scene(integ, data=RANDOM, light=False, albedo=0.0, sensor=None, shape="cube", two_sensors=False):
+    d = grid_scene(data, integrator={"type": "raycast", **integ}, env=[0.5, 0.7, 1.0], scale=2.0, albedo=albedo,
+                   sensor=sensor or _persp(), to_world=T().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2]))
+    if shape == "sphere":  # the medium in a sphere, its grid rotated inside it (not the shape's box)
+        med = d.pop("cube")["interior"]
+        med["sigma_t"]["to_world"] = (T().rotate([1, 0, 0], 20).rotate([0, 1, 0], 30).translate([-0.8, -0.8, -0.8])
+                                      .scale(1.6))
+        d["ball"] = {"type": "sphere", "bsdf": {"type": "null"}, "interior": med}
+    if light:
+        d["sun"] = SUN
+    if two_sensors:
+        d["second"] = _persp(origin=(-3.0, 1.0, 2.5))
+    return mi.load_dict(d)
+
+
+def _key(params, suffix):
+    return next(k for k in params.keys() if k.endswith(suffix))
+
+
+def _as(tp, x):
+    return tp(np.asarray(x, dtype=np.float32))
+
+
+def _three(scene, suffix, spp=1, sensor=0, h=H, umask=None, seed=3):
+    """(fwd, rev, fd) as the module docstring defines them, each from a fresh assignment of the parameter."""
+    params = mi.traverse(scene)
+    key = _key(params, suffix)
+    tp = type(params[key])
+    x0 = np.array(params[key], dtype=np.float64)
+    rng = np.random.default_rng(7)
+    u = rng.uniform(-1, 1, x0.shape) * (1.0 if umask is None else umask(x0))
+
+    def assign(x):
+        params[key] = _as(tp, x)
+        params.update()
+
+    assign(x0)
+    img = mi.render(scene, params, spp=spp, seed=seed, sensor=sensor)
+    W = rng.uniform(0, 1, np.array(img).shape)
+
+    def loss():
+        img = mi.render(scene, params, spp=spp, seed=seed, sensor=sensor)
+        return float(np.sum(W * np.array(img, dtype=np.float64)))
+
+    assign(x0)
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, spp=spp, seed=seed, sensor=sensor)
+    dr.backward(dr.sum(mi.TensorXf(W.astype(np.float32)) * img, axis=None))
+    rev = float(np.sum(np.array(dr.grad(params[key]), dtype=np.float64) * u))
+
+    assign(x0)
+    dr.enable_grad(params[key])
+    params.update()
+    dr.set_grad(params[key], _as(tp, u))
+    img = mi.render(scene, params, spp=spp, seed=seed, sensor=sensor)
+    dr.forward_to(img)
+    fwd = float(np.sum(W * np.array(dr.grad(img), dtype=np.float64)))
+
+    assign(x0 + h * u)
+    lp = loss()
+    assign(x0 - h * u)
+    lm = loss()
+    assign(x0)
+    return fwd, rev, (lp - lm) / (2 * h)
+
+
+def _errors(fwd, rev, fd):
+    scale = max(abs(fwd), abs(rev), abs(fd))
+    return abs(fwd - fd) / scale, abs(rev - fd) / scale, abs(fwd - rev) / scale
+
+
+def _nonzero(x):
+    return (x != 0.0).astype(np.float64)
+
+
+def _inside(x):  # the TF's points strictly inside (0, 1): a step stays in range
+    return ((x > 0.0) & (x < 1.0)).astype(np.float64)
+
+
+def _range_kept(x):  # the table's range (the data's least and largest value) unmoved
+    return ((x != x.min()) & (x != x.max())).astype(np.float64)
+
+
+TFD = {"tf": "linear", "tf_points": TF2, "termination": 0}
+TFP = {"tf": "linear", "tf_points": PTS, "termination": 0}
+GAUSS = _persp(rfilter=None)  # Mitsuba's default reconstruction filter (gaussian)
+CROP = _persp(res=(24, 20), crop={"crop_offset_x": 5, "crop_offset_y": 3, "crop_width": 11, "crop_height": 9})
+
+#: (id, scene arguments, parameter, render arguments of _three); fd: whether central differences apply
+CASES = [
+    ("physical-data", dict(integ={}), DATA, {}),
+    ("physical-ss-data", dict(integ={"env_samples": 0}, light=True, albedo=0.6), DATA, {}),
+    ("physical-ss-jitter-data", dict(integ={"env_samples": 0, "jitter": True}, light=True, albedo=0.6), DATA, {}),
+    ("post-data", dict(integ=TFD, data=SMOOTH), DATA, {}),
+    ("post-color", dict(integ=TFP), "tf_points_color", {}),
+    ("post-alpha", dict(integ=TFP), "tf_points_alpha", {}),
+    ("pre-data", dict(integ={**TFD, "order": "pre"}, data=SMOOTH), DATA, {}),
+    ("pre-color", dict(integ={**TFP, "order": "pre"}), "tf_points_color", {}),
+    ("pre-alpha", dict(integ={**TFP, "order": "pre"}), "tf_points_alpha", {}),
+    ("goss-data", dict(integ={**TFD, "order": "pre", "interpolation": "goss"}, data=SMOOTH), DATA, {}),
+    ("goss-color", dict(integ={**TFP, "order": "pre", "interpolation": "goss"}), "tf_points_color", {}),
+    ("goss-alpha", dict(integ={**TFP, "order": "pre", "interpolation": "goss"}), "tf_points_alpha", {}),
+    ("phong-post-color", dict(integ={**TFP, "shading": "phong"}, light=True), "tf_points_color", {}),
+    ("phong-post-alpha", dict(integ={**TFP, "shading": "phong"}, light=True), "tf_points_alpha", {}),
+    ("phong-post-ambient", dict(integ={**TFP, "shading": "phong"}, light=True), "ambient", {}),
+    ("phong-post-diffuse", dict(integ={**TFP, "shading": "phong"}, light=True), "diffuse", {}),
+    ("phong-post-specular", dict(integ={**TFP, "shading": "phong"}, light=True), "specular", {}),
+    # shininess 32: its derivative is 1e-3 of the others', so the step is in its own units (h = 0.05)
+    ("phong-post-shininess", dict(integ={**TFP, "shading": "phong"}, light=True), "shininess", {"h": 0.05}),
+    ("phong-pre-data", dict(integ={**TFD, "order": "pre", "shading": "phong"}, data=SMOOTH, light=True), DATA, {}),
+    ("phong-pre-color", dict(integ={**TFP, "order": "pre", "shading": "phong"}, light=True), "tf_points_color", {}),
+    ("phong-pre-alpha", dict(integ={**TFP, "order": "pre", "shading": "phong"}, light=True), "tf_points_alpha", {}),
+    ("phong-pre-specular", dict(integ={**TFP, "order": "pre", "shading": "phong"}, light=True), "specular", {}),
+    ("phong-goss-color", dict(integ={**TFP, "order": "pre", "interpolation": "goss", "shading": "phong"}, light=True),
+     "tf_points_color", {}),
+    ("phong-goss-diffuse", dict(integ={**TFP, "order": "pre", "interpolation": "goss", "shading": "phong"},
+                                light=True), "diffuse", {}),
+    # awkward scenes
+    ("sphere-physical-data", dict(integ={}, data=SMOOTH, shape="sphere"), DATA, {}),
+    ("sphere-post-data", dict(integ=TFD, data=SMOOTH, shape="sphere"), DATA, {}),
+    ("sphere-post-alpha", dict(integ=TFP, data=SMOOTH, shape="sphere"), "tf_points_alpha", {}),
+    ("sphere-pre-color", dict(integ={**TFP, "order": "pre"}, data=SMOOTH, shape="sphere"), "tf_points_color", {}),
+    ("point-at-value-pre-color", dict(integ={**TFP, "order": "pre"}, data=AT_POINT), "tf_points_color", {}),
+    ("point-at-value-pre-alpha", dict(integ={**TFP, "order": "pre"}, data=AT_POINT), "tf_points_alpha", {}),
+    ("point-at-value-post-alpha", dict(integ=TFP, data=AT_POINT), "tf_points_alpha", {}),
+    ("point-at-value-goss-alpha", dict(integ={**TFP, "order": "pre", "interpolation": "goss"}, data=AT_POINT),
+     "tf_points_alpha", {}),
+    ("point-at-value-phong-pre-alpha", dict(integ={**TFP, "order": "pre", "shading": "phong"}, data=AT_POINT,
+                                            light=True), "tf_points_alpha", {}),
+    # a voxel at 0 gets the clamped side's derivative (README): the direction leaves the empty block alone
+    ("skip-physical-data", dict(integ={}, data=BLOCKS), DATA, {"umask": _nonzero}),
+    ("skip-post-data", dict(integ={**TFD, "tf_points": TFE}, data=BLOCKS), DATA, {"umask": _nonzero}),
+    ("skip-post-alpha", dict(integ={**TFD, "tf_points": TFE}, data=BLOCKS), "tf_points_alpha", {"umask": _inside}),
+    ("skip-pre-color", dict(integ={**TFD, "tf_points": TFE, "order": "pre"}, data=BLOCKS), "tf_points_color",
+     {"umask": _inside}),
+    # early termination: a colour moves no cut (T does not depend on it), so the image is smooth in it
+    ("termination-post-color", dict(integ={**TFP, "termination": 0.3}), "tf_points_color", {}),
+    ("termination-pre-color", dict(integ={**TFP, "termination": 0.3, "order": "pre"}), "tf_points_color", {}),
+    ("jitter-physical-data", dict(integ={"jitter": True}), DATA, {}),
+    ("jitter-post-alpha", dict(integ={**TFP, "jitter": True}), "tf_points_alpha", {}),
+    ("jitter-pre-color", dict(integ={**TFP, "jitter": True, "order": "pre"}), "tf_points_color", {}),
+    ("sensor1-physical-data", dict(integ={}, two_sensors=True), DATA, {"sensor": 1}),
+    ("sensor1-post-alpha", dict(integ=TFP, two_sensors=True), "tf_points_alpha", {"sensor": 1}),
+    ("sensor1-phong-pre-color", dict(integ={**TFP, "order": "pre", "shading": "phong"}, light=True,
+                                     two_sensors=True), "tf_points_color", {"sensor": 1}),
+    ("crop-physical-data", dict(integ={}, sensor=CROP), DATA, {}),
+    ("crop-post-color", dict(integ=TFP, sensor=CROP), "tf_points_color", {}),
+    ("crop-pre-alpha", dict(integ={**TFP, "order": "pre"}, sensor=CROP), "tf_points_alpha", {}),
+    ("spp4-physical-data", dict(integ={}, sensor=_persp(spp=4)), DATA, {"spp": 4}),
+    ("spp4-jitter-post-alpha", dict(integ={**TFP, "jitter": True}), "tf_points_alpha", {"spp": 4}),
+    ("gaussian-physical-data", dict(integ={}, sensor=GAUSS), DATA, {}),
+    ("gaussian-spp2-post-alpha", dict(integ=TFP, sensor=GAUSS), "tf_points_alpha", {"spp": 2}),
+    ("gaussian-spp3-jitter-pre-color", dict(integ={**TFP, "jitter": True, "order": "pre"}, sensor=GAUSS),
+     "tf_points_color", {"spp": 3}),
+    ("gaussian-phong-post-diffuse", dict(integ={**TFP, "shading": "phong"}, light=True, sensor=GAUSS), "diffuse", {}),
+    ("gaussian-ss-data", dict(integ={"env_samples": 0}, light=True, albedo=0.6, sensor=GAUSS), DATA, {}),
+    ("opacity-aov-post-alpha", dict(integ={**TFP, "opacity_aov": True}), "tf_points_alpha", {}),
+    ("error-target-post-alpha", dict(integ={**TFP, "error_target": 0.01}), "tf_points_alpha", {}),
+]
+
+
+@pytest.mark.parametrize("scene_kw,suffix,kw", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_forward_reverse_and_central_differences_agree(scene_kw, suffix, kw):
+    """A user's forward and reverse gradients through ``mi.render`` (module docstring) for every float mode and
+    differentiable parameter the README lists, on tiny scenes (16^2 to 24x20, 6x7x8 and 8x8x16 grids) with the
+    awkward settings named in the ids. Measured (this session, the worst of each group): fwd vs rev at most
+    9e-7, fwd and rev vs central differences at most 1.5e-4 (post-classified data), 1.3e-4 (Phong's diffuse
+    and specular). No case was found wrong; the test keeps them so."""
+    fwd, rev, fd = _three(_scene(**scene_kw), suffix, **kw)
+    e_f, e_r, e_fr = _errors(fwd, rev, fd)
+    print(f"fwd {fwd:+.6e} rev {rev:+.6e} fd {fd:+.6e}: fwd/fd {e_f:.1e} rev/fd {e_r:.1e} fwd/rev {e_fr:.1e}")
+    assert fd != 0.0 and abs(fwd) > 0.0
+    assert e_fr <= TOL_FR
+    assert e_f <= TOL_FD and e_r <= TOL_FD
+
+
+def test_forward_of_ones_is_the_sum_of_the_reverse_gradient():
+    """``dr.forward(params[key])`` (the direction of ones, as Mitsuba's tutorials call it) then
+    ``dr.grad(img)``: sum(W * dimg) equals sum(dL/dx) of the reverse pass (L = sum(W img)), to 1e-5."""
+    scene = _scene({**TFP, "order": "pre"})
+    params = mi.traverse(scene)
+    key = _key(params, "tf_points_alpha")
+    x0 = np.array(params[key])
+    W = mi.TensorXf(np.random.default_rng(3).uniform(0, 1, (16, 16, 3)).astype(np.float32))
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, seed=2)
+    dr.forward(params[key])
+    fwd = float(np.sum(np.array(W) * np.array(dr.grad(img), dtype=np.float64)))
+    params[key] = mi.Float(x0)
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, seed=2)
+    dr.backward(dr.sum(W * img, axis=None))
+    rev = float(np.sum(np.array(dr.grad(params[key]), dtype=np.float64)))
+    assert abs(fwd - rev) <= 1e-5 * abs(rev)
+
+
+def _pixel_derivatives(scene, suffix, h):
+    """(forward-mode image of the derivative along u, central-difference image at step h, W): per pixel."""
+    params = mi.traverse(scene)
+    key = _key(params, suffix)
+    tp = type(params[key])
+    x0 = np.array(params[key], dtype=np.float64)
+    rng = np.random.default_rng(7)
+    u = rng.uniform(-1, 1, x0.shape)
+
+    def image(x):
+        params[key] = _as(tp, x)
+        params.update()
+        return np.array(mi.render(scene, params, seed=3), dtype=np.float64)
+
+    image(x0)
+    dr.enable_grad(params[key])
+    params.update()
+    dr.set_grad(params[key], _as(tp, u))
+    img = mi.render(scene, params, seed=3)
+    dr.forward_to(img)
+    fwd = np.array(dr.grad(img), dtype=np.float64)
+    fd = (image(x0 + h * u) - image(x0 - h * u)) / (2 * h)
+    image(x0)
+    return fwd, fd, rng.uniform(0, 1, fwd.shape)
+
+
+@pytest.mark.parametrize("integ,suffix", [({"termination": 0.3}, DATA),
+                                          ({**TFP, "termination": 0.3}, "tf_points_alpha"),
+                                          ({**TFP, "termination": 0.3, "order": "pre"}, "tf_points_alpha")],
+                         ids=["physical-data", "post-alpha", "pre-alpha"])
+def test_early_termination_is_the_terminated_images_gradient(integ, suffix):
+    """Early termination at T < 0.3 (most rays cut): the image is piecewise smooth, its cut moving by whole
+    segments, so a central difference is off wherever a ray's T lies within the step's reach of 0.3 (at
+    h = 1e-4 on the physical view: -205.7 against -4.30, one ray's cut moved; at 3e-5, -4.296). Per pixel: the
+    pixels whose difference jumps (off by more than a tenth of the largest derivative: a cut moved) are at most
+    3 of the 256, and over all the others sum(W * fwd) agrees with sum(W * fd) to 1e-3 (measured:
+    0 to 2 pixels; 1e-5 to 1e-4). Forward and reverse agree to 1e-6 over the whole image (measured 3.4e-9)."""
+    scene = _scene(integ)
+    fwd_s, rev_s, _ = _three(scene, suffix, h=1e-3)
+    assert abs(fwd_s - rev_s) <= 1e-6 * abs(rev_s)
+    fwd, fd, W = _pixel_derivatives(scene, suffix, h=1e-3)
+    jumped = np.any(np.abs(fd - fwd) > 0.1 * np.abs(fwd).max(), axis=-1)  # pixels (a cut moves all channels)
+    keep = ~jumped[..., None]
+    a, b = np.sum(W * fwd * keep), np.sum(W * fd * keep)
+    print(f"{int(jumped.sum())} pixels jumped; kept: fwd {a:+.6e} fd {b:+.6e} ({abs(a - b) / abs(b):.1e})")
+    assert jumped.sum() <= 3
+    assert abs(a - b) <= TOL_FD * abs(b)
+
+
+@pytest.mark.parametrize("tf", [{"tf": "linear", "tf_points": TF2}, {**WINDOW, "tf_alpha": 0.05}],
+                         ids=["linear", "window"])
+def test_preintegrated_data_gradient(tf):
+    """``order='preintegrated'``: the image is bilinear in each segment's end values within a table cell (256
+    cells over the data's range here), so it has a kink at every cell's edge, 0.0035 apart in value, and a
+    central difference of h = 1e-3 straddles several of them (it measures an averaged slope: 1e-2 off). At
+    h = 1e-4 with the data's least and largest voxel left alone (the table's range, which the gradient holds
+    fixed: the next test), forward and reverse agree with it to 5e-3 (measured 1.0e-3 linear, 1.6e-3 window),
+    and with each other to 1e-4 (measured 2.9e-5 and 1.7e-6: the table lookup's derivative is a cancelling
+    sum of four corners times N; at N = 1024 the 8x8 view's pixels differ by up to 6e-5 of the largest,
+    spread over the pixels as rounding is)."""
+    scene = _scene({**tf, "termination": 0, "order": "preintegrated"}, data=SMOOTH)
+    fwd, rev, fd = _three(scene, DATA, h=1e-4, umask=_range_kept)
+    e_f, e_r, e_fr = _errors(fwd, rev, fd)
+    print(f"fwd/fd {e_f:.1e} rev/fd {e_r:.1e} fwd/rev {e_fr:.1e}")
+    assert e_fr <= 1e-4
+    assert e_f <= 5e-3 and e_r <= 5e-3
+
+
+def test_preintegrated_gradient_holds_the_tables_range(monkeypatch):
+    """The pre-integration table spans the data's range [least, largest value] (``make_table``): moving the
+    least voxel moves every entry of the table, and the image with them by the table's resampling error; the
+    gradient holds the table fixed (README). A user's central difference (h = 1e-3) along the least voxel
+    alone: 5.27e-3 against the gradient's 4.57e-3 (15 % apart). With the table's range held (made from the
+    unperturbed data's range, widened by 0.01), the same difference is 4.61e-3, 1 % from the gradient's
+    4.57e-3: the whole gap is the table's range (what the README says)."""
+    from rcq import renderer
+    from rcq.volume import preintegrate
+
+    def least(x):
+        return (x == x.min()).astype(np.float64)
+
+    integ = {"tf": "linear", "tf_points": TF2, "termination": 0, "order": "preintegrated"}
+    fwd, rev, fd = _three(_scene(integ, data=SMOOTH), DATA, umask=least)
+    moved = abs(fd - rev) / abs(rev)
+    lo, hi = float(SMOOTH.min()) - 0.01, float(SMOOTH.max()) + 0.01
+
+    def held(grid, opts):
+        n = opts.preintegration_table or preintegrate.auto_resolution(opts.tf, lo, hi)
+        return preintegrate.PreintegrationTable(opts.tf, lo, hi, n, 1.0 / opts.samples_per_voxel)
+
+    monkeypatch.setattr(renderer, "make_table", held)
+    fwd_h, rev_h, fd_h = _three(_scene(integ, data=SMOOTH), DATA, umask=least)
+    kept = abs(fd_h - rev_h) / abs(rev_h)
+    print(f"range moving: rev {rev:.4e} fd {fd:.4e} ({moved:.1e}); held: rev {rev_h:.4e} fd {fd_h:.4e} ({kept:.1e})")
+    assert abs(fwd - rev) <= 1e-4 * abs(rev) and abs(fwd_h - rev_h) <= 1e-4 * abs(rev_h)
+    assert moved > 0.05  # the table's range moved with the least voxel
+    assert kept < 0.02
+
+
+@pytest.mark.parametrize("order", ["post", "pre"])
+def test_a_shaded_window_tf_keeps_its_data_gradient(order):
+    """The window's refusal (test_refused_gradients_name_the_option_to_change) leaves Phong alone: its normals
+    follow the data, so the data's gradient is not 0 there. Every value inside the window [0.2, 0.7] (a ramp
+    with a small wave: no flat spot, whose normal's derivative grows like 1/|grad v|, README), sun-lit:
+    forward and reverse agree to 1e-5 (measured 1.7e-7 post, 5.4e-8 pre) and are not 0. Central differences
+    are not asserted: Phong's shading is steep here (post: 265, 310, 311, 183.0 at h = 1e-3, 3e-4, 1e-4, 3e-5
+    against the gradient's 182.9; pre: -94, 274.36, 274.36, 274.48 against 274.38), as the README says of
+    Phong's data gradients; the linear TF's Phong cases above check them against differences on random data."""
+    integ = {**WINDOW, "tf_lo": 0.2, "tf_hi": 0.7, "shading": "phong", "termination": 0, "order": order}
+    fwd, rev, _ = _three(_scene(integ, data=WIDE, light=True), DATA, h=3e-5)
+    print(f"fwd {fwd:+.6e} rev {rev:+.6e}")
+    assert abs(rev) > 1.0
+    assert abs(fwd - rev) <= 1e-5 * abs(rev)
+
+
+def test_environment_single_scattering_differentiates_an_independent_image():
+    """Single scattering of the environment (env_samples 1, Monte Carlo directions): the README says the
+    gradient is that of an independent image (other directions). Forward and reverse take the same one
+    (measured 1.5e-7 apart); central differences of the rendered image differ from it by 4.5 % here, the
+    independent image's own difference, not an error: without the environment's term (env_samples 0,
+    ``physical-ss-data`` above) they agree to 1e-4."""
+    fwd, rev, fd = _three(_scene({}, light=True, albedo=0.6), DATA)
+    e_f, e_r, e_fr = _errors(fwd, rev, fd)
+    print(f"fwd/fd {e_f:.1e} rev/fd {e_r:.1e} fwd/rev {e_fr:.1e}")
+    assert e_fr <= TOL_FR
+    assert e_f > 10 * TOL_FD  # the estimator the README describes, seen (were it the image's own, this fails)
+
+
+def test_an_empty_voxel_gets_the_clamped_sides_derivative_with_and_without_skipping():
+    """Physical mode, an 8^3 block of zeros beside a full one: its voxels' gradient is 0 (the README's clamped
+    side), with skipping on and off alike, while the non-empty voxels' gradients agree to 1e-6."""
+    grads = []
+    for skip in (True, False):
+        scene = _scene({"empty_space_skipping": skip}, data=BLOCKS)
+        params = mi.traverse(scene)
+        key = _key(params, DATA)
+        dr.enable_grad(params[key])
+        params.update()
+        dr.backward(dr.sum(mi.render(scene, params, seed=1), axis=None))
+        grads.append(np.array(dr.grad(params[key]), dtype=np.float64)[..., 0])
+    for g in grads:
+        assert np.all(g[:, :, :7] == 0.0)  # (voxel 7 neighbours the full block: its samples there have extinction)
+    full = grads[1][:, :, 8:]
+    assert np.abs(full).max() > 0.0
+    assert np.abs(grads[0] - grads[1]).max() <= 1e-6 * np.abs(full).max()
+
+
+def test_two_views_in_one_loss_sum_their_gradients():
+    """``loss = sum(img0) + 2 sum(img1)`` over two sensors rendered before one ``dr.backward``: the gradient is
+    the sum of each view's (to 1e-6), whichever view rendered first, and the same with one sensor at two
+    seeds. (This session first saw 17 to 72 % off: its harness had not reassigned the parameter between
+    backward passes, so Dr.Jit accumulated the gradients, as it must; Mitsuba's ``direct`` gave the same.)"""
+    scene = _scene(TFP, two_sensors=True)
+    params = mi.traverse(scene)
+    key = _key(params, "tf_points_alpha")
+    x0 = np.array(params[key])
+
+    def grad(views):
+        params[key] = mi.Float(x0)  # a fresh variable: gradients do not accumulate from the last backward
+        dr.enable_grad(params[key])
+        params.update()
+        imgs = [(w, mi.render(scene, params, sensor=s, seed=seed)) for s, seed, w in views]
+        dr.backward(sum(w * dr.sum(img, axis=None) for w, img in imgs))
+        return np.array(dr.grad(params[key]), dtype=np.float64)
+
+    g0, g1 = grad([(0, 5, 1.0)]), grad([(1, 6, 2.0)])
+    for both in (grad([(0, 5, 1.0), (1, 6, 2.0)]), grad([(1, 6, 2.0), (0, 5, 1.0)])):
+        assert np.abs(both - (g0 + g1)).max() <= 1e-6 * np.abs(g0 + g1).max()
+    g6 = grad([(0, 6, 2.0)])  # one sensor at seeds 5 and 6
+    assert np.abs(g6 - g0 * 2).max() > 1e-3 * np.abs(g6).max()  # (another image: its own gradient)
+    both = grad([(0, 5, 1.0), (0, 6, 2.0)])
+    assert np.abs(both - (g0 + g6)).max() <= 1e-6 * np.abs(g0 + g6).max()
+
+
+REFUSED = [
+    ("accumulation_bits", {"accumulation_bits": 12}, DATA),
+    ("accumulation_bits", {**TFP, "accumulation_bits": 12}, "tf_points_color"),
+    ("accumulation_bits", {**TFP, "accumulation_bits": 12, "shading": "phong"}, "diffuse"),
+    ("compositing='front_to_back'", {"compositing": "back_to_front"}, DATA),
+    ("compositing='front_to_back'", {**TFP, "compositing": "back_to_front"}, "tf_points_alpha"),
+    ("data_format='float32'", {"data_format": "float16"}, DATA),
+    ("data_format='float32'", {**TFP, "data_format": "uint8"}, DATA),
+    ("storage_bits=0", {**TFP, "order": "pre", "storage_bits": 8}, "tf_points_color"),
+    ("storage_bits=0", {**TFP, "order": "pre", "storage_bits": 8}, DATA),
+    ("order='post' or 'pre'", {**TFP, "order": "preintegrated"}, "tf_points_color"),
+    ("order='post' or 'pre'", {**TFP, "order": "preintegrated"}, "tf_points_alpha"),
+    ("shading='phong'", TFP, "diffuse"),
+    ("shading='phong'", {}, "shininess"),
+    # review105's refusal: a window TF's colour and opacity are piecewise constant in the value
+    ("tf='linear'", {**WINDOW}, DATA),
+    ("tf='linear'", {**WINDOW, "order": "pre"}, DATA),
+    ("tf='linear'", {**WINDOW, "order": "pre", "interpolation": "goss"}, DATA),
+]
+
+
+@pytest.mark.parametrize("mode", ["backward", "forward", "forward_to"])
+@pytest.mark.parametrize("change,integ,suffix", REFUSED, ids=[f"{i:02d}-{c[2]}-{c[0]}" for i, c in enumerate(REFUSED)])
+def test_refused_gradients_name_the_option_to_change(change, integ, suffix, mode):
+    """Every refusal of the README's table, in reverse mode and in both forward calls: an OptionError (the
+    ``__cause__`` of Dr.Jit's RuntimeError) that names the setting to change, never a zero gradient.
+    Measured: the README's 39 raise as it says. The grid's data through an unshaded ``window`` TF (post, pre,
+    Goss) did not: ``dr.backward`` gave a gradient of 0 in every voxel (max |g| 0.0) and ``dr.forward`` Dr.Jit's
+    RuntimeError "the argument does not depend on the input variable(s) being differentiated" from inside
+    rcq's render_forward; the window's colour and opacity are constant inside and outside it, so the image's
+    derivative is 0 almost everywhere, as fixed point's is (refused). Now the OptionError names tf='linear'."""
+    scene = _scene(integ, light=True)
+    params = mi.traverse(scene)
+    key = _key(params, suffix)
+    dr.enable_grad(params[key])
+    params.update()
+    with pytest.raises(Exception) as info:
+        img = mi.render(scene, params, seed=1)
+        if mode == "backward":
+            dr.backward(dr.sum(img, axis=None))
+        elif mode == "forward":
+            dr.forward(params[key])
+        else:
+            dr.set_grad(params[key], 1.0)
+            dr.forward_to(img)
+    err = info.value
+    while err is not None and not isinstance(err, OptionError):
+        err = err.__cause__
+    assert err is not None, f"not an OptionError: {info.value!r}"
+    assert change in str(err)
