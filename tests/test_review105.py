@@ -23,14 +23,15 @@ finite differences are of the float32 render, and their step and tolerance are d
   difference over 2h carries it as about 1e-6 |L| / (2h) where the two renders' roundings were unrelated.
   They are not unrelated (the same rays, the same arithmetic, inputs 1e-3 apart), and the colours' FD, whose
   loss is linear in them (no truncation at all), measures the rounding's share: at most 3e-5 of |L'| here;
-* so TOL_FD = 1e-3 of max(|fd|, |grad|): 5 times the largest error measured (1.5e-4, the data of a
-  post-classified TF) and well below the error of a wrong adjoint (a term of the chain left out errs by
+* so TOL_FD = 1e-3 of max(|fd|, |grad|): 2.6 times the largest error measured (3.8e-4, Phong's shininess;
+  1.5e-4 the data of a post-classified TF) and well below the error of a wrong adjoint (a term of the chain left out errs by
   1e-2 and more: tests/test_gradients.py's ``drop_rest`` by 0.1).
 
 Forward and reverse mode differentiate the same float32 image by different arithmetic (a tangent carried
 through the march against an adjoint replayed from its end), so they agree to float32 rounding, not
-bit for bit: TOL_FR = 2e-5 (the largest measured, 9e-7, Phong's diffuse coefficient, and 2.3e-6 for
-``order='preintegrated'``, whose table lookup's derivative is a cancelling sum of four corners times N).
+bit for bit: TOL_FR = 2e-5 (the largest measured, 9.1e-7, post-classified data; 2.9e-5 for
+``order='preintegrated'``, whose table lookup's derivative is a cancelling sum of four corners times N,
+is checked at 1e-4 in its own test).
 
 Where the scene is not smooth, what is checked is said at the case (early termination moves its cut by
 whole segments; the environment's single scattering differentiates an independent image; a voxel at 0 in
@@ -66,6 +67,8 @@ BLOCKS[:, :, :8] = 0.0  # one 8^3 block empty beside a full one
 # every value inside a window [0.2, 0.7] (0.28 to 0.62): a ramp with a small wave, its gradient nowhere near 0
 _Z, _Y, _X = np.meshgrid(*(np.linspace(-1, 1, n) for n in (6, 7, 8)), indexing="ij")
 WIDE = (0.45 + 0.1 * _X + 0.05 * _Y + 0.02 * np.sin(2.0 * _Z + 1.3 * _Y)).astype(np.float32)
+_B = np.linspace(-1, 1, 10)
+BLOB = np.exp(-2 * sum(c**2 for c in np.meshgrid(_B, _B, _B, indexing="ij"))).astype(np.float32)
 AT_POINT = SMOOTH.copy()
 AT_POINT.flat[::3] = 0.35  # a third of the voxels exactly at PTS's second control point
 
@@ -80,9 +83,10 @@ def _persp(res=(16, 16), rfilter="box", spp=1, crop=None, origin=(0.6, 0.8, 4.0)
             "sampler": {"type": "independent", "sample_count": spp}}
 
 
-def _scene(integ, data=RANDOM, light=False, albedo=0.0, sensor=None, shape="cube", two_sensors=False):
+def _scene(integ, data=RANDOM, light=False, albedo=0.0, sensor=None, shape="cube", two_sensors=False, grid=None):
     d = grid_scene(data, integrator={"type": "raycast", **integ}, env=[0.5, 0.7, 1.0], scale=2.0, albedo=albedo,
                    sensor=sensor or _persp(), to_world=T().translate([0.1, -0.2, 0.05]).scale([1.0, 0.8, 1.2]))
+    d["cube"]["interior"]["sigma_t"].update(grid or {})  # the gridvolume's filter_type, wrap_mode
     if shape == "sphere":  # the medium in a sphere, its grid rotated inside it (not the shape's box)
         med = d.pop("cube")["interior"]
         med["sigma_t"]["to_world"] = (T().rotate([1, 0, 0], 20).rotate([0, 1, 0], 30).translate([-0.8, -0.8, -0.8])
@@ -237,6 +241,15 @@ CASES = [
      "tf_points_color", {"spp": 3}),
     ("gaussian-phong-post-diffuse", dict(integ={**TFP, "shading": "phong"}, light=True, sensor=GAUSS), "diffuse", {}),
     ("gaussian-ss-data", dict(integ={"env_samples": 0}, light=True, albedo=0.6, sensor=GAUSS), DATA, {}),
+    ("nearest-physical-data", dict(integ={}, grid={"filter_type": "nearest"}), DATA, {}),
+    ("nearest-pre-color", dict(integ={**TFP, "order": "pre"}, grid={"filter_type": "nearest"}), "tf_points_color", {}),
+    ("repeat-physical-data", dict(integ={}, grid={"wrap_mode": "repeat"}), DATA, {}),
+    ("repeat-pre-alpha", dict(integ={**TFP, "order": "pre"}, grid={"wrap_mode": "repeat"}), "tf_points_alpha", {}),
+    ("levoy-post-data", dict(integ={"tf": "levoy", "tf_iso": 0.5, "tf_radius": 1.5, "termination": 0}, data=BLOB), DATA,
+     {}),
+    ("levoy-phong-pre-data", dict(integ={"tf": "levoy", "tf_iso": 0.5, "tf_radius": 1.5, "termination": 0,
+                                         "order": "pre", "shading": "phong"}, data=SMOOTH, light=True), DATA,
+     {"h": 3e-4}),  # (Levoy's 2D TF under Phong curves more: D(1e-3) is 1.0e-3 off, D(3e-4) 2.6e-4)
     ("opacity-aov-post-alpha", dict(integ={**TFP, "opacity_aov": True}), "tf_points_alpha", {}),
     ("error-target-post-alpha", dict(integ={**TFP, "error_target": 0.01}), "tf_points_alpha", {}),
 ]
@@ -246,9 +259,10 @@ CASES = [
 def test_forward_reverse_and_central_differences_agree(scene_kw, suffix, kw):
     """A user's forward and reverse gradients through ``mi.render`` (module docstring) for every float mode and
     differentiable parameter the README lists, on tiny scenes (16^2 to 24x20, 6x7x8 and 8x8x16 grids) with the
-    awkward settings named in the ids. Measured (this session, the worst of each group): fwd vs rev at most
-    9e-7, fwd and rev vs central differences at most 1.5e-4 (post-classified data), 1.3e-4 (Phong's diffuse
-    and specular). No case was found wrong; the test keeps them so."""
+    awkward settings named in the ids. Measured (this session, 63 cases): fwd vs rev at most 9.1e-7
+    (post-classified data), fwd and rev vs central differences at most 3.8e-4 (Phong's shininess, its step
+    0.05), 2.6e-4 (Phong's pre-classified data), 1.7e-4 (the opacity AOV), 1.5e-4 (post-classified data).
+    No case of these was found wrong; the test keeps them so."""
     fwd, rev, fd = _three(_scene(**scene_kw), suffix, **kw)
     e_f, e_r, e_fr = _errors(fwd, rev, fd)
     print(f"fwd {fwd:+.6e} rev {rev:+.6e} fd {fd:+.6e}: fwd/fd {e_f:.1e} rev/fd {e_r:.1e} fwd/rev {e_fr:.1e}")
