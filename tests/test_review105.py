@@ -24,8 +24,8 @@ finite differences are of the float32 render, and their step and tolerance are d
   They are not unrelated (the same rays, the same arithmetic, inputs 1e-3 apart), and the colours' FD, whose
   loss is linear in them (no truncation at all), measures the rounding's share: at most 3e-5 of |L'| here;
 * so TOL_FD = 1e-3 of max(|fd|, |grad|): 2.6 times the largest error measured (3.8e-4, Phong's shininess;
-  1.5e-4 the data of a post-classified TF) and well below the error of a wrong adjoint (a term of the chain left out errs by
-  1e-2 and more: tests/test_gradients.py's ``drop_rest`` by 0.1).
+  1.5e-4 the data of a post-classified TF) and well below the error of a wrong adjoint (a term of the chain
+  left out errs by 1e-2 and more: tests/test_gradients.py's ``drop_rest`` by 0.1).
 
 Forward and reverse mode differentiate the same float32 image by different arithmetic (a tangent carried
 through the march against an adjoint replayed from its end), so they agree to float32 rounding, not
