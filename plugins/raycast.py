@@ -422,14 +422,22 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         if op is not None:  # mi.render's op: the derivative of the image it rendered, its rays
             seed, spp = op.seed[0], _rays_spp(op)
         R = self.renderer
-        # a medium in a shape that is not its grid's box: the march's pieces a ray guessed (guess_pieces) and
-        # checked after the derivative's kernel (evaluated here), instead of counted first (a walk read back
-        # before the march). dr.forward_to clears the parameters' tangents (ADFlag.Default): they are held
-        # first, and a guess below the count sets them again and derives the image again, counted (review97)
+        # dr.forward_to clears the parameters' tangents (ADFlag.Default): they are held first and set again after
+        # each derivative, so that another image rendered from them, derived by the same dr.forward_to(img0, img1)
+        # after this one, still sees them (review105: its derivative was 0 in every pixel, the tangents cleared by
+        # this image's pass). A medium in a shape that is not its grid's box: the march's pieces a ray guessed
+        # (guess_pieces) and checked after the derivative's kernel (evaluated here), instead of counted first (a
+        # walk read back before the march); a guess below the count derives the image again, counted (review97)
         with dr.resume_grad():
-            tangents = [(v, dr.grad(v)) for v in R.gradient_inputs(scene).values()] if R.guess_pieces else None
+            tangents = [(v, dr.grad(v)) for v in R.gradient_inputs(scene).values()]
+
+        def tangents_again():
+            with dr.resume_grad():
+                for v, t in tangents:
+                    dr.set_grad(v, t)
+
         for attempt in (0, 1):
-            R._piece_checks = [] if tangents is not None and attempt == 0 else None
+            R._piece_checks = [] if R.guess_pieces and attempt == 0 else None
             try:
                 with dr.suspend_grad():
                     film, sampler, spp_, ray, weight, pos = self._rays(scene, sensor, seed, spp)
@@ -446,13 +454,12 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                         dr.forward_to(image)
                 grad = dr.grad(image)  # outside suspend_grad, which reads gradients as zero
                 if not R._piece_checks:
+                    tangents_again()
                     return grad
                 dr.eval(grad)  # the derivative's kernel, the pieces' counts with it
+                tangents_again()
                 if R.pieces_as_guessed():
                     return grad
-                with dr.resume_grad():
-                    for v, t in tangents:
-                        dr.set_grad(v, t)
             finally:
                 R._piece_checks = None
         raise AssertionError("unreachable: the second derivative counts its pieces")  # pragma: no cover

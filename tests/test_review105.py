@@ -467,6 +467,63 @@ def test_two_views_in_one_loss_sum_their_gradients():
     assert np.abs(both - (g0 + g6)).max() <= 1e-6 * np.abs(g0 + g6).max()
 
 
+@pytest.mark.parametrize("integ,suffix,light", [({}, DATA, False), (TFP, "tf_points_alpha", False),
+                                                ({**TFP, "order": "pre", "shading": "phong"}, DATA, True),
+                                                ({**TFP, "order": "pre", "shading": "phong"}, "diffuse", True)],
+                         ids=["physical-data", "post-alpha", "phong-pre-data", "phong-pre-diffuse"])
+@pytest.mark.parametrize("upstream", [False, True], ids=["param", "exp-of-variable"])
+def test_two_views_in_one_forward_pass(integ, suffix, light, upstream):
+    """Forward mode over two views: ``dr.set_grad(x, u)``, ``img0 = mi.render(scene, params, sensor=0)``,
+    ``img1 = mi.render(..., sensor=1)``, one ``dr.forward_to(img0, img1)``; x the parameter itself or a
+    variable upstream of it (``params[key] = dr.exp(log_x)``). Before: ``dr.grad(img1)`` was 0 in every pixel
+    (the physical view: sum -35.24 alone, 0.0 after img0; upstream: fwd -6.34 against rev -13.09 over both
+    views, 52 % off), since render_forward's own ``dr.forward_to`` (ADFlag.Default) cleared the parameters'
+    tangents that img1's derivative needs; Mitsuba's ``direct`` gave both. Now: each view's derivative equals
+    the one it gets alone (to 1e-6), and sum(W0 d0 + W1 d1) equals the reverse gradient of
+    sum(W0 img0 + W1 img1) along u (to 1e-5; measured 6e-8 to 4e-7)."""
+    scene = _scene(integ, light=light, two_sensors=True)
+    params = mi.traverse(scene)
+    key = _key(params, suffix)
+    tp = type(params[key])
+    x0 = np.array(params[key], dtype=np.float64)
+    rng = np.random.default_rng(4)
+    u = rng.uniform(-1, 1, x0.shape) * (0.1 if suffix == "diffuse" else 1.0)
+    Ws = [rng.uniform(0, 1, (16, 16, 3)) for _ in range(2)]
+
+    def attach():
+        if not upstream:
+            params[key] = _as(tp, x0)
+            dr.enable_grad(params[key])
+            params.update()
+            return params[key]
+        log_x = _as(tp, np.log(x0))
+        dr.enable_grad(log_x)
+        params[key] = dr.exp(log_x)
+        params.update()
+        return log_x
+
+    def forward(views):
+        x = attach()
+        dr.set_grad(x, _as(tp, u / (1.0 if not upstream else x0)))  # the same direction of the parameter
+        imgs = [mi.render(scene, params, sensor=v, seed=1 + v) for v in views]
+        dr.forward_to(*imgs)
+        return [np.array(dr.grad(img), dtype=np.float64) for img in imgs]
+
+    alone = [forward([v])[0] for v in (0, 1)]
+    both = forward([0, 1])
+    for a, b in zip(alone, both, strict=True):
+        assert np.abs(a).max() > 0.0
+        assert np.abs(a - b).max() <= 1e-6 * np.abs(a).max()
+    fwd = sum(float(np.sum(W * d)) for W, d in zip(Ws, both, strict=True))
+    x = attach()
+    imgs = [mi.render(scene, params, sensor=v, seed=1 + v) for v in (0, 1)]
+    dr.backward(sum(dr.sum(mi.TensorXf(W.astype(np.float32)) * img, axis=None)
+                    for W, img in zip(Ws, imgs, strict=True)))
+    rev = float(np.sum(np.array(dr.grad(x), dtype=np.float64) * u / (1.0 if not upstream else x0)))
+    print(f"fwd {fwd:+.6e} rev {rev:+.6e} ({abs(fwd - rev) / abs(rev):.1e})")
+    assert abs(fwd - rev) <= 1e-5 * abs(rev)
+
+
 REFUSED = [
     ("accumulation_bits", {"accumulation_bits": 12}, DATA),
     ("accumulation_bits", {**TFP, "accumulation_bits": 12}, "tf_points_color"),
