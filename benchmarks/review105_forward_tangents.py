@@ -4,7 +4,8 @@ Run once per checkout, alternating the checkouts (the code before and after), ea
 forward derivative (``dr.set_grad``, ``mi.render``, ``dr.forward_to``, evaluated) of a 64^2 view of a 32^3
 grid in physical mode and under a post-classified linear TF's opacities:
 
-    for i in 1 2 3; do for tree in OLD NEW; do PYTHONPATH=$tree python benchmarks/review105_forward_tangents.py; done; done
+    for i in 1 2 3; do for tree in OLD NEW; do
+        PYTHONPATH=$tree python benchmarks/review105_forward_tangents.py; done; done
 
 Prints one line: the median of 7 warm derivatives (after 2 to compile) per case, in ms.
 """
