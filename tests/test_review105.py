@@ -524,6 +524,56 @@ def test_two_views_in_one_forward_pass(integ, suffix, light, upstream):
     assert abs(fwd - rev) <= 1e-5 * abs(rev)
 
 
+ALL_KINDS = [DATA, "tf_points_color", "tf_points_alpha", "diffuse", "specular"]
+
+
+@pytest.mark.parametrize("integ,light", [
+    (TFP, False), ({**TFP, "order": "pre"}, False), ({**TFP, "order": "pre", "interpolation": "goss"}, False),
+    ({**TFP, "shading": "phong"}, True), ({**TFP, "order": "pre", "shading": "phong"}, True),
+    ({**TFP, "order": "pre", "interpolation": "goss", "shading": "phong"}, True)],
+    ids=["post", "pre", "goss", "phong-post", "phong-pre", "phong-goss"])
+def test_every_parameter_kind_at_once(integ, light):
+    """Gradients enabled on the grid's data, the TF's colours and opacities (and Phong's diffuse and specular)
+    together, as a fit of all of them would: each parameter's reverse gradient equals the one it gets alone
+    (to 1e-5; measured 0 to 5.5e-7: the explicit TF adjoint and the data's AD replay side by side), and one
+    forward pass with a tangent on each equals the sum of the reverse gradients along them (to 1e-5)."""
+    kinds = ALL_KINDS if light else ALL_KINDS[:3]
+    scene = _scene(integ, data=SMOOTH, light=light)
+    params = mi.traverse(scene)
+    keys = [_key(params, k) for k in kinds]
+    x0 = {k: np.array(params[k], dtype=np.float64) for k in keys}
+    types = {k: type(params[k]) for k in keys}
+    rng = np.random.default_rng(7)
+    W = mi.TensorXf(rng.uniform(0, 1, (16, 16, 3)).astype(np.float32))
+    u = {k: rng.uniform(-1, 1, x0[k].shape) for k in keys}
+
+    def reverse(asked):
+        for k in keys:
+            params[k] = _as(types[k], x0[k])
+        for k in asked:
+            dr.enable_grad(params[k])
+        params.update()
+        dr.backward(dr.sum(W * mi.render(scene, params, seed=3), axis=None))
+        return {k: np.array(dr.grad(params[k]), dtype=np.float64) for k in asked}
+
+    together = reverse(keys)
+    for k in keys:
+        alone = reverse([k])[k]
+        assert np.abs(together[k] - alone).max() <= 1e-5 * np.abs(alone).max(), k
+    for k in keys:
+        params[k] = _as(types[k], x0[k])
+        dr.enable_grad(params[k])
+    params.update()
+    for k in keys:
+        dr.set_grad(params[k], _as(types[k], u[k]))
+    img = mi.render(scene, params, seed=3)
+    dr.forward_to(img)
+    fwd = float(np.sum(np.array(W, dtype=np.float64) * np.array(dr.grad(img), dtype=np.float64)))
+    rev = sum(float(np.sum(together[k] * u[k])) for k in keys)
+    print(f"fwd {fwd:+.6e} rev {rev:+.6e} ({abs(fwd - rev) / abs(rev):.1e})")
+    assert abs(fwd - rev) <= 1e-5 * abs(rev)
+
+
 REFUSED = [
     ("accumulation_bits", {"accumulation_bits": 12}, DATA),
     ("accumulation_bits", {**TFP, "accumulation_bits": 12}, "tf_points_color"),
