@@ -524,6 +524,53 @@ def test_two_views_in_one_forward_pass(integ, suffix, light, upstream):
     assert abs(fwd - rev) <= 1e-5 * abs(rev)
 
 
+@pytest.mark.parametrize("integ,suffix", [({"jitter": True}, DATA), ({**TFP, "jitter": True}, "tf_points_alpha"),
+                                          ({**TFP, "jitter": True, "order": "pre"}, "tf_points_color")],
+                         ids=["physical-data", "post-alpha", "pre-color"])
+def test_seed_grad_differentiates_the_image_of_that_seed(integ, suffix):
+    """``mi.render(scene, params, seed=3, seed_grad=11)`` with jitter (Mitsuba's convention, README "Whose
+    gradient"): forward and reverse both give the derivative of the image rendered at seed 11, central
+    differences of ``mi.render(seed=11)`` agree with them to 1e-3 (measured 7e-6 to 3e-5), and those of seed 3
+    do not (the physical view: -4.93 against -7.41)."""
+    scene = _scene(integ)
+    params = mi.traverse(scene)
+    key = _key(params, suffix)
+    tp = type(params[key])
+    x0 = np.array(params[key], dtype=np.float64)
+    rng = np.random.default_rng(7)
+    u = rng.uniform(-1, 1, x0.shape)
+    W = rng.uniform(0, 1, (16, 16, 3))
+
+    def attach():
+        params[key] = _as(tp, x0)
+        dr.enable_grad(params[key])
+        params.update()
+
+    attach()
+    img = mi.render(scene, params, seed=3, seed_grad=11)
+    dr.backward(dr.sum(mi.TensorXf(W.astype(np.float32)) * img, axis=None))
+    rev = float(np.sum(np.array(dr.grad(params[key]), dtype=np.float64) * u))
+    attach()
+    dr.set_grad(params[key], _as(tp, u))
+    img = mi.render(scene, params, seed=3, seed_grad=11)
+    dr.forward_to(img)
+    fwd = float(np.sum(W * np.array(dr.grad(img), dtype=np.float64)))
+
+    def fd(seed):
+        out = []
+        for x in (x0 + H * u, x0 - H * u):
+            params[key] = _as(tp, x)
+            params.update()
+            out.append(float(np.sum(W * np.array(mi.render(scene, params, seed=seed), dtype=np.float64))))
+        return (out[0] - out[1]) / (2 * H)
+
+    fd11, fd3 = fd(11), fd(3)
+    print(f"fwd {fwd:+.6e} rev {rev:+.6e} fd(11) {fd11:+.6e} fd(3) {fd3:+.6e}")
+    assert abs(fwd - rev) <= TOL_FR * abs(rev)
+    assert abs(rev - fd11) <= TOL_FD * abs(fd11)
+    assert abs(rev - fd3) > 10 * TOL_FD * abs(fd3)
+
+
 ALL_KINDS = [DATA, "tf_points_color", "tf_points_alpha", "diffuse", "specular"]
 
 
