@@ -93,6 +93,9 @@ def _friendly(exc: BaseException) -> str:
     if isinstance(exc, (FileExistsError, NotADirectoryError)) and exc.filename:  # making an output's folder
         return (f"cannot make the output folder {exc.filename!r}: a file of that name (or of a folder above it) "
                 "is in the way; give -o another path")
+    if isinstance(exc, IsADirectoryError) and exc.filename:  # review104: said "Is a directory: 'site/index.html'"
+        return (f"cannot write {exc.filename!r}: a folder of that name is in the way; remove it or give -o another "
+                "name")
     if isinstance(exc, OSError) and exc.filename:
         return f"{exc.strerror or exc}: {exc.filename!r}"
     return _one_line(text) or type(exc).__name__

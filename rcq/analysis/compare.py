@@ -747,6 +747,10 @@ def time_to_reach(points, target: float, rates=None, monte_carlo: bool = True):
     return s * f / f1, f"extrapolated (error ~ f^-{p:.2g} from f={f0:g},{f1:g}: f={f:.3g}; time ~ f)"
 
 
+#: the files a compare writes into its folder
+OUTPUTS = ("t_image.png", "speed_vs_error.png", "compare.json", "compare.csv")
+
+
 def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = False, defines=None,
                 raycast_options=None, progress=print, volpath_spp: int | None = None,
                 allow_slow_volpath: bool = False, media_only: bool = False) -> dict:
@@ -761,6 +765,8 @@ def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = F
     compare leaves an earlier one's files there whole."""
     from rcq.analysis import progress as bars
 
+    if os.path.isdir(out_dir):  # a folder where a file goes: said before the renders, not after them (review104)
+        io.refuse_folders(out_dir, OUTPUTS)
     # catch_warnings: the filter _compare adds (its one line about undrawn shapes) ends with the run
     with io.staged(out_dir) as put, bars.closing(), warnings.catch_warnings():
         return _compare(scene_path, put, res=res, quick=quick, defines=defines, raycast_options=raycast_options,

@@ -778,6 +778,9 @@ def _check_outputs(output: str, scene_path: str, defines: dict, target_paths, po
     if hit:
         raise OptionError(f"fit: -o {output!r} would overwrite the fit's input {hit[0][0]!r} with its {hit[0][1]}; "
                           "give -o another folder")
+    from rcq.io import images as io
+
+    io.refuse_folders(output, names)  # a folder where one of them goes: said before the iterations, not after
 
 
 def _remove_earlier_views(output: str, views: int, keep) -> None:

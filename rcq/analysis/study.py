@@ -524,6 +524,23 @@ def _claim_folder(out_dir: str, ckpt_dir: str) -> None:
                           "study would write its page over it; choose another folder")
 
 
+#: the study's files in its folder, and its subfolders (the precision section's, the volpath check's, the
+#: checkpoints')
+PAGE_FILES = ("index.html", "results.json")
+SUBFOLDERS = (".sections", "precision", "compare")
+
+
+def _refuse_in_the_way(out_dir: str) -> None:
+    """A folder where the page or results.json goes, a file where a subfolder goes: refused before the folder
+    is touched (review104: ``Is a directory: 'site/index.html'`` after .sections/ was made; a file
+    ``site/compare`` said after the eight sections before the volpath check)."""
+    if not os.path.isdir(out_dir):
+        return
+    io.refuse_folders(out_dir, PAGE_FILES)
+    for name in SUBFOLDERS:
+        io.refuse_file_above(os.path.join(out_dir, name, "x"))
+
+
 def section_files(out_dir: str, section: dict) -> dict:
     """The SHA-256 of each file a section's page shows (its figures) and of every file in the subfolders
     they lie in (``precision/``, ``compare/``: their tables): a kept section's files must be the ones it
@@ -553,6 +570,7 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     distribute.reach(scheduler)  # before .sections/ is made (review61)
     ckpt_dir = os.path.join(out_dir, ".sections")
     _claim_folder(out_dir, ckpt_dir)
+    _refuse_in_the_way(out_dir)
     study = Study(out_dir, quick, progress)
     # a local cluster (--workers N) started before the folder is touched (review68: --fresh removed every
     # checkpoint, then "Cluster failed to start"; without it, .sections/ was made)

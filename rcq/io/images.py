@@ -27,6 +27,14 @@ def refuse_folder(path: str) -> None:
                        "another name")
 
 
+def refuse_folders(out_dir: str, names) -> None:
+    """Each of a command's output files ``names`` in ``out_dir`` that a folder holds: refused by
+    :func:`refuse_folder` before the command's work, not when it writes them after it (review104: a fit's
+    iterations, a compare's renders, then ``Is a directory``)."""
+    for name in names:
+        refuse_folder(os.path.join(out_dir, name))
+
+
 def refuse_file_above(path: str) -> None:
     """A file where a folder above ``path`` must be (``-o notes.txt/x.png``): refused before any work, as
     making the folder would be after it (a turntable's frames all rendered first)."""
