@@ -749,7 +749,8 @@ def cmd_sweep(args) -> int:
     skipped = f" ({len(result.skipped)} combination{'s' if len(result.skipped) > 1 else ''} skipped: " \
         f"{', '.join(list(result.skipped)[:3])}{', ...' if len(result.skipped) > 3 else ''}; why in results.json)" \
         if result.skipped else ""
-    print(f"{rendered} renders{skipped} -> {args.output}/results.json, results.csv, contact_sheet.png")
+    figure = ", speed_vs_error.png" if result.reference else ""  # review104
+    print(f"{rendered} renders{skipped} -> {args.output}/results.json, results.csv, contact_sheet.png{figure}")
     return 0
 
 

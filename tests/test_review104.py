@@ -92,3 +92,106 @@ def test_compare_refuses_a_folder_where_its_table_goes_before_rendering(tmp_path
     assert rc == 2 and "compare.csv" in cap.err and "in the way" in cap.err, cap.err
     assert "agreement" not in cap.out, cap.out
     assert sorted(os.listdir(out)) == ["compare.csv"]
+
+
+
+
+def test_a_sweep_with_a_reference_draws_its_speed_against_error(tmp_path, capsys, monkeypatch):
+    """``rcq sweep demo --param f=0.5,1,2 --param order=pre,post --reference f=16 -o sw``: a researcher choosing
+    a rate wants each setting's time against its error.
+
+    Before: the folder held the images, results.csv/json (``seconds``, ``rmse_vs_reference``,
+    ``rmse_vs_reference_medium``) and the contact sheet, whose titles give the time alone: no figure of speed
+    against error (``rcq compare`` and the study draw one). Now ``speed_vs_error.png``: one curve per
+    combination of the other parameters (here ``order=pre``, ``order=post``), each point a record's seconds
+    (x) and RMSE against the reference over the medium's pixels (y), named by its value of the first
+    parameter; the points drawn are results.json's numbers (checked here by catching the plot's calls), its axes
+    labelled with their units; the final line names the file. A sweep without --reference draws none, and a
+    rerun of the folder without it moves the earlier figure into earlier/ with the tables."""
+    import json
+
+    import matplotlib.axes
+
+    drawn = []
+    real = matplotlib.axes.Axes.loglog
+
+    def spy(self, *args, **kwargs):
+        drawn.append((list(args[0]), list(args[1]), kwargs.get("label")))
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "loglog", spy)
+    out = tmp_path / "sw"
+    rc = cli.main(["sweep", "demo", "--param", "f=0.5,1,2", "--param", "order=pre,post", "--reference", "f=16",
+                   "-D", "res=12", "-o", str(out), "-q"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert "speed_vs_error.png" in cap.out
+    assert (out / "speed_vs_error.png").stat().st_size > 1000
+    res = json.loads((out / "results.json").read_text())
+    curves = {label: (xs, ys) for xs, ys, label in drawn}
+    assert set(curves) == {"order=pre", "order=post"}, curves
+    for order in ("pre", "post"):
+        recs = [r for r in res["records"] if r["config"]["order"] == order]
+        xs, ys = curves[f"order={order}"]
+        assert xs == [r["seconds"] for r in recs]
+        assert ys == [r["rmse_vs_reference_medium"] for r in recs]
+        assert all(y > 0 for y in ys)  # f <= 2 against f = 16: none is the reference's image
+    from PIL import Image
+
+    assert Image.open(out / "speed_vs_error.png").size[0] >= 500
+
+    # without --reference: no figure, and the earlier one goes into earlier/ with the tables it belonged to
+    drawn.clear()
+    rc = cli.main(["sweep", "demo", "--param", "f=0.5,1,2", "--param", "order=pre,post", "-D", "res=12",
+                   "-o", str(out), "-q"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert not drawn and "speed_vs_error.png" not in cap.out
+    assert not (out / "speed_vs_error.png").exists()
+    assert (out / "earlier" / "speed_vs_error.png").exists()
+
+
+def test_the_sweeps_speed_against_error_labels_its_axes_with_units(tmp_path):
+    """The figure's axes (drawn from records as a sweep holds them, two settings of one curve and a
+    skipped combination's record, which has no time and is left out): x in seconds, y the RMSE against the
+    reference, saying over which pixels; the points named ``f=1``, ``f=2``. A record whose RMSE is 0 (the
+    reference's own setting swept) is drawn at a decade below the least nonzero one, the only place a log axis
+    has, and its name says ``= reference``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rcq.analysis import plots
+    from rcq.analysis.sweep import SweepResult
+
+    recs = [{"config": {"f": "1", "order": "pre"}, "seconds": 0.02, "rmse_vs_reference": 0.01,
+             "rmse_vs_reference_medium": 0.02},
+            {"config": {"f": "2", "order": "pre"}, "seconds": 0.04, "rmse_vs_reference": 0.0,
+             "rmse_vs_reference_medium": 0.0},
+            {"config": {"f": "1", "order": "post"}, "skipped": "cannot be combined"},
+            {"config": {"f": "2", "order": "post"}, "seconds": 0.05, "rmse_vs_reference": 0.004,
+             "rmse_vs_reference_medium": 0.005}]
+    result = SweepResult(params=[("f", ["1", "2"]), ("order", ["pre", "post"])], records=recs,
+                         reference={"f": "16"})
+    kept = {}
+    real_close = plt.close
+
+    def keep(fig=None):
+        kept["fig"] = fig
+
+    plt.close = keep
+    try:
+        plots.sweep_speed_vs_error_plot(result, str(tmp_path / "s.png"))
+    finally:
+        plt.close = real_close
+    ax = kept["fig"].axes[0]
+    assert "seconds" in ax.get_xlabel()
+    assert "RMSE" in ax.get_ylabel() and "medium" in ax.get_ylabel() and "f=16" in ax.get_ylabel()
+    lines = {ln.get_label(): ln for ln in ax.get_lines() if not ln.get_label().startswith("_")}
+    assert set(lines) == {"order=pre", "order=post"}
+    assert list(lines["order=pre"].get_ydata()) == [0.02, pytest.approx(0.0005)]  # 0: a decade below 0.005
+    assert list(lines["order=post"].get_xdata()) == [0.05]  # the skipped one left out
+    names = sorted(t.get_text() for t in ax.texts)
+    assert names == ["f=1", "f=2", "f=2 (= reference)"], names
+    real_close(kept["fig"])

@@ -366,6 +366,42 @@ def speed_vs_error_plot(rows, path: str) -> None:
     _save(fig, path, dpi=100)
 
 
+def sweep_speed_vs_error_plot(result, path: str) -> None:
+    """A sweep's speed against error (``--reference``): log-log, one curve per combination of the parameters after
+    the first, each point a record's warm seconds and its RMSE against the reference over the medium's pixels
+    (over the frame where a record has no medium mask), named by its value of the first parameter. A skipped
+    combination has no point; an RMSE of 0 (the reference's own setting) is drawn a decade below the least
+    nonzero one and named so."""
+    plt = _plt()
+    first, others = result.params[0][0], result.params[1:]
+    done = [r for r in result.records if "skipped" not in r and "seconds" in r]
+    medium = all("rmse_vs_reference_medium" in r for r in done)
+    key = "rmse_vs_reference_medium" if medium else "rmse_vs_reference"
+    zero = min([r[key] for r in done if r[key] > 0], default=1.0) / 10
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    rows = list(itertools.product(*(v for _, v in others))) or [()]
+    for rest in rows:
+        pts = [r for r in done if all(r["config"][n] == v for (n, _), v in zip(others, rest, strict=True))]
+        if not pts:
+            continue
+        label = ", ".join(f"{n}={v}" for (n, _), v in zip(others, rest, strict=True)) or "_"
+        ax.loglog([r["seconds"] for r in pts], [r[key] if r[key] > 0 else zero for r in pts], "o-", label=label)
+        for k, r in enumerate(pts):  # above and below in turn: close points keep their names apart
+            name = f"{first}={r['config'][first]}" + (" (= reference)" if r[key] == 0 else "")
+            ax.annotate(name, (r["seconds"], r[key] if r[key] > 0 else zero), fontsize=7, ha="center",
+                        xytext=(0, 6) if k % 2 == 0 else (0, -7), va="bottom" if k % 2 == 0 else "top",
+                        textcoords="offset points")
+    ax.margins(x=0.12, y=0.15)
+    ref = ", ".join(f"{n}={v}" for n, v in (result.reference or {}).items())
+    ax.set_xlabel("seconds per image (warm: median of the repeated renders)")
+    where = "the medium's pixels" if medium else "the whole frame"
+    ax.set_ylabel(f"RMSE against the reference {ref}\n(linear radiance, over {where})", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    if any(ln.get_label() != "_" for ln in ax.get_lines()):
+        ax.legend(fontsize=8)
+    _save(fig, path, dpi=100)
+
+
 def t_image_plot(t_img, path: str, title: str) -> None:
     """The per-pixel Welch t image, diverging colours clipped at |t| = 5; the verdict, wrapped, above."""
 

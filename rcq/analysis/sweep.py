@@ -16,7 +16,8 @@ renders every combination and writes, into the output folder:
 * with ``--reference name=value ...``: ``reference.exr`` (its record and key in
   ``reference.json``: kept on a rerun while the key matches, as the images are;
   its settings in ``results.json``) and every record's RMSE and maximum error
-  against it;
+  against it, and ``speed_vs_error.png``: each record's warm seconds against its RMSE
+  (over the medium's pixels), one curve per combination of the other parameters;
 * ``contact_sheet.png``: all images, one row per combination of the other
   parameters, one column per value of the first, differences beneath (at most
   16 columns and 8 rows: beyond, an evenly spaced choice, and the sheet says so).
@@ -529,6 +530,11 @@ def _render_twice(scene, spp, seed: int, integrator=None):
     return img, first, float(np.median(times))
 
 
+#: a sweep with a reference: its records' seconds against their RMSE
+#: (:func:`rcq.analysis.plots.sweep_speed_vs_error_plot`)
+SPEED_VS_ERROR = "speed_vs_error.png"
+
+
 def _stale_tables(out_dir: str, stems, cleared: list) -> None:
     """Remove an earlier run's tables, contact sheet and difference images (once, ``cleared``) before the first
     image is rendered over the stored ones: they describe the images as they were. Before (review68), a
@@ -538,7 +544,8 @@ def _stale_tables(out_dir: str, stems, cleared: list) -> None:
     if cleared:
         return
     cleared.append(True)
-    for n in ("results.json", "results.csv", "contact_sheet.png", *(f"diff_{stem}.png" for stem in stems)):
+    for n in ("results.json", "results.csv", "contact_sheet.png", SPEED_VS_ERROR,
+              *(f"diff_{stem}.png" for stem in stems)):
         with contextlib.suppress(FileNotFoundError):
             os.remove(os.path.join(out_dir, n))
 
@@ -548,8 +555,8 @@ def _sweep_outputs(out_dir: str) -> list[str]:
     reference, and each image whose record (``NAME.json`` with a config and a key) is there with its PNG and
     difference image. Other files (the user's own images, notes, data) are not a sweep's and stay."""
     names = set(os.listdir(out_dir))
-    out = {n for n in (MANIFEST, "results.json", "results.csv", "contact_sheet.png", "reference.exr",
-                       "reference.png", "reference.json") if n in names}
+    out = {n for n in (MANIFEST, "results.json", "results.csv", "contact_sheet.png", SPEED_VS_ERROR,
+                       "reference.exr", "reference.png", "reference.json") if n in names}
     for n in names:
         if not n.endswith(".json") or n in out:
             continue
@@ -772,12 +779,12 @@ def _tidy(out_dir: str, configs: list[dict], params, reference, progress, names_
                       if stem not in wanted and stem not in stored and combo.match(stem)})
     files += orphans
     if not reference:
-        files += ["reference.json", "reference.exr", "reference.png"]
+        files += ["reference.json", "reference.exr", "reference.png", SPEED_VS_ERROR]
     tables = _read_record(os.path.join(out_dir, "results.json"), need=("params",))
     if tables is not None and (tables.get("params") != [[n, list(v)] for n, v in params]
                                or tables.get("reference") != (dict(reference) if reference else None)):
-        files += ["results.json", "results.csv", "contact_sheet.png"]
-    files = [m for m in files if m in names and os.path.isfile(os.path.join(out_dir, m))]
+        files += ["results.json", "results.csv", "contact_sheet.png", SPEED_VS_ERROR]
+    files = [m for m in dict.fromkeys(files) if m in names and os.path.isfile(os.path.join(out_dir, m))]
     if renamed:
         progress(f"{renamed} stored image{'s' if renamed > 1 else ''} of the same combinations under another order "
                  "of --param: renamed to this order (kept where their keys match)")
@@ -1084,6 +1091,10 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
         from rcq.analysis.plots import contact_sheet
 
         contact_sheet(result, thumbs, os.path.join(out_dir, "contact_sheet.png"), diffs=diffs)
+        if reference:  # speed against error (review104: the times and errors were in the tables alone)
+            from rcq.analysis.plots import sweep_speed_vs_error_plot
+
+            sweep_speed_vs_error_plot(result, os.path.join(out_dir, SPEED_VS_ERROR))
     except BaseException as exc:
         if no_space(exc):
             raise RcqError(f"sweep: no space left on the device of {out_dir!r}: all {len(todo)} renders are "
