@@ -194,4 +194,79 @@ def test_the_sweeps_speed_against_error_labels_its_axes_with_units(tmp_path):
     assert list(lines["order=post"].get_xdata()) == [0.05]  # the skipped one left out
     names = sorted(t.get_text() for t in ax.texts)
     assert names == ["f=1", "f=2", "f=2 (= reference)"], names
+    assert plots.overflowing_text(kept["fig"]) == []  # every title, label and name inside the canvas
     real_close(kept["fig"])
+
+
+def test_the_studys_preintegration_section_reports_speed_against_error(tmp_path, monkeypatch):
+    """``rcq study``'s pre-integration section: pre-integrated classification is a quality option whose cost
+    (a table, a lookup a sample) a researcher weighs against post at a higher rate.
+
+    Before: ``preintegration.png`` and results.json gave the RMSE at each rate alone (quick study: post 0.216
+    at f = 0.5 down to 0.023 at f = 8, preintegrated 0.006 to 0.0026), no time: whether pre-integration at
+    f = 0.5 is quicker than post at f = 8 could not be read. Now each rate's frame is timed (the median of warm
+    renders, as a sweep times them; the first, with compiling and the table, in ``first_s``), results.json's
+    numbers hold ``seconds`` per order, and the figure has a second panel, RMSE against seconds per frame, whose
+    points are those numbers (caught at the plot's calls), named by their rates."""
+    import json
+
+    import matplotlib.axes
+
+    from rcq.analysis.study import Study
+
+    drawn = []
+    real = matplotlib.axes.Axes.loglog
+
+    def spy(self, *args, **kwargs):
+        drawn.append((self.get_xlabel(), list(args[0]), list(args[1]), kwargs.get("label")))
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "loglog", spy)
+    study = Study(str(tmp_path), quick=True, progress=lambda line: None)
+    study.res = 16  # the section's code at a smaller film: the same renders, quicker
+    study.preintegration()
+    nums = json.loads(json.dumps(study.results["sections"]["preintegration"]["numbers"]))
+    rates = nums["rates"]
+    for order in ("post", "preintegrated"):
+        assert len(nums["seconds"][order]) == len(rates) == len(nums["first_s"][order]) == len(nums["rmse"][order])
+        assert all(s > 0 for s in nums["seconds"][order])
+    # the second panel's curves: x the seconds, y the RMSE (the first panel is drawn before its x label is set)
+    by_time = {label: (xs, ys) for _, xs, ys, label in drawn if xs != rates}
+    assert set(by_time) == {"post", "preintegrated"}, drawn
+    for order, (xs, ys) in by_time.items():
+        assert xs == nums["seconds"][order] and ys == nums["rmse"][order]
+    caption = study.results["sections"]["preintegration"]["images"][0][1]
+    assert "seconds per frame" in caption
+
+
+def test_the_rate_error_plot_with_seconds_has_a_time_axis_in_seconds(tmp_path):
+    """The figure itself: with ``seconds`` two panels, the second's x axis in seconds, its points named
+    ``f=0.5`` ... by rate; without, one panel as before (test_figures draws it so)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rcq.analysis import plots
+
+    kept = {}
+    real_close = plt.close
+    plt.close = lambda fig=None: kept.__setitem__("fig", fig)
+    try:
+        plots.rate_error_plot([0.5, 1], {"post": [0.2, 0.1], "preintegrated": [0.006, 0.004]},
+                              str(tmp_path / "a.png"), seconds={"post": [0.01, 0.02], "preintegrated": [0.03, 0.05]})
+        two = kept["fig"]
+        plots.rate_error_plot([0.5, 1], {"post": [0.2, 0.1]}, str(tmp_path / "b.png"))
+        one = kept["fig"]
+    finally:
+        plt.close = real_close
+    assert len(one.axes) == 1 and len(two.axes) == 2
+    left, right = two.axes
+    assert left.get_xlabel() == "samples per voxel f"
+    assert "seconds" in right.get_xlabel() and "RMSE" in right.get_ylabel()
+    assert sorted(t.get_text() for t in right.texts) == ["f=0.5", "f=0.5", "f=1", "f=1"]
+    post = next(ln for ln in right.get_lines() if ln.get_label() == "post")
+    assert list(post.get_xdata()) == [0.01, 0.02] and list(post.get_ydata()) == [0.2, 0.1]
+    assert plots.overflowing_text(two) == []
+    real_close(one)
+    real_close(two)

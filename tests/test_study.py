@@ -53,7 +53,7 @@ def test_quick_study(tmp_path, capsys):
     fl = res["sections"]["view"]["numbers"]["flicker"]
     plots.flicker_plot(fl, str(tmp_path / "flicker_again.png"))
     pi = res["sections"]["preintegration"]["numbers"]
-    plots.rate_error_plot(pi["rates"], pi["rmse"], str(tmp_path / "pi_again.png"))
+    plots.rate_error_plot(pi["rates"], pi["rmse"], str(tmp_path / "pi_again.png"), seconds=pi["seconds"])
     for again, orig in (("flicker_again.png", "flicker.png"), ("pi_again.png", "preintegration.png")):
         np.testing.assert_array_equal(mpimg.imread(tmp_path / again), mpimg.imread(out / orig))
     curves = res["sections"]["precision"]["numbers"]["fig10"]["curves"]

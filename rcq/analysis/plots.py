@@ -428,15 +428,35 @@ def flicker_plot(fl: dict, path: str) -> None:
     _save(fig, path, dpi=100)
 
 
-def rate_error_plot(rates, curves: dict, path: str) -> None:
-    """Log-log RMSE against samples per voxel, one curve per setting."""
+def rate_error_plot(rates, curves: dict, path: str, seconds: dict | None = None) -> None:
+    """Log-log RMSE against samples per voxel, one curve per setting; with ``seconds`` (per setting, a frame's
+    time at each rate), beside it the same RMSE against those seconds, each point named by its rate."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    if seconds is None:
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        axes = [ax]
+    else:
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+        ax = axes[0]
     for name, errs in curves.items():
         ax.loglog(rates, errs, "o-", label=name)
     _log_ticks(ax.xaxis, rates)
     ax.set_xlabel("samples per voxel f")
-    ax.set_ylabel("RMSE against post at f = 64")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    if seconds is not None:
+        sx = axes[1]
+        for name, errs in curves.items():
+            sx.loglog(seconds[name], errs, "o-", label=name)
+            for k, (s, e, f) in enumerate(zip(seconds[name], errs, rates, strict=True)):
+                sx.annotate(f"f={f:g}", (s, e), fontsize=7, ha="center", textcoords="offset points",
+                            xytext=(0, 6) if k % 2 == 0 else (0, -7), va="bottom" if k % 2 == 0 else "top")
+        sx.margins(x=0.12, y=0.15)
+        from matplotlib.ticker import NullFormatter
+
+        sx.xaxis.set_minor_formatter(NullFormatter())  # a span under a decade labelled every minor tick, overlapping
+        sx.xaxis.set_major_formatter(lambda x, pos: f"{x:g}")
+        sx.set_xlabel("seconds per frame (warm)")
+    for a in axes:
+        a.set_ylabel("RMSE against post at f = 64")
+        a.grid(True, which="both", alpha=0.3)
+        a.legend()
     _save(fig, path, dpi=100)

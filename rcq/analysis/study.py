@@ -231,19 +231,32 @@ class Study:
 
     def preintegration(self):
         from rcq.analysis.plots import rate_error_plot
+        from rcq.analysis.sweep import WARM_MAX, WARM_SECONDS, _render_twice
 
         res = self.res
         rates = [0.5, 1, 2, 4, 8]
         ref = _img("iso.xml", f=64, res=res)
-        curves = {}
+        curves, seconds, first_s = {}, {}, {}
         for order in ("post", "preintegrated"):
-            curves[order] = [float(np.sqrt(np.mean((_img("iso.xml", order=order, f=f, res=res) - ref) ** 2)))
-                             for f in rates]
+            curves[order], seconds[order], first_s[order] = [], [], []
+            for f in rates:
+                # the time of a frame as well as its error (review104: the error alone, so the figure could not
+                # say whether pre-integration at a low rate is quicker than post at the rate of the same error)
+                scene = load_scene(_scene("iso.xml"), order=order, f=str(f), res=str(res))
+                # the first render traces and compiles (and builds the table); the warm ones timed as a sweep's
+                img, first, warm = _render_twice(scene, None, 0)
+                first_s[order].append(first)
+                seconds[order].append(warm)
+                curves[order].append(float(np.sqrt(np.mean((img - ref) ** 2))))
         name = "preintegration.png"
-        rate_error_plot(rates, curves, os.path.join(self.out, name))
+        rate_error_plot(rates, curves, os.path.join(self.out, name), seconds=seconds)
         self.section("preintegration", "Beyond the report: pre-integrated classification",
                      "Thin-window torus; each segment integrated between its end values (Engel et al. 2001).",
-                     [(name, "")], {"rates": rates, "rmse": curves})
+                     [(name, f"RMSE against post at f = 64 by rate (left) and by seconds per frame (right: the "
+                             f"median of warm renders repeated until they take {WARM_SECONDS:g} s, at most "
+                             f"{WARM_MAX}, as a sweep's; the first, with tracing, compiling and the table, in "
+                             "first_s)")],
+                     {"rates": rates, "rmse": curves, "seconds": seconds, "first_s": first_s})
 
     def error_target(self):
         import matplotlib
