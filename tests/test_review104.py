@@ -270,3 +270,45 @@ def test_the_rate_error_plot_with_seconds_has_a_time_axis_in_seconds(tmp_path):
     assert plots.overflowing_text(two) == []
     real_close(one)
     real_close(two)
+
+
+def test_fits_loss_figure_says_which_curve_is_psnr_and_which_flip(tmp_path):
+    """``rcq fit ... -o fitout`` writes ``loss.png``; its right panel draws PSNR (left axis, dB) and the mean FLIP
+    (right axis, every tenth iteration) in one box.
+
+    Before: the two curves (blue, red) had no legend and both axes' labels and ticks were black: which curve
+    rose (PSNR, 18.3 -> 28.7 dB over 20 iterations on a scan's scene) and which fell (FLIP) could be told only
+    by guessing. Now each axis's label and ticks take its curve's colour and a legend names both."""
+    import matplotlib
+    import matplotlib.colors as mcolors
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rcq.analysis import fit
+
+    res = fit.FitResult(keys=["k"], loss=[0.01, 0.005, 0.002], psnr_db=[20.0, 23.0, 27.0],
+                        flip=[(0, 0.4), (2, 0.1)])
+    kept = {}
+    real_close = plt.close
+    plt.close = lambda fig=None: kept.__setitem__("fig", fig)
+    try:
+        fit.loss_plot(res, str(tmp_path / "loss.png"))
+    finally:
+        plt.close = real_close
+    fig = kept["fig"]
+    psnr_ax = fig.axes[1]
+    flip_ax = next(a for a in fig.axes[2:] if a.get_lines())
+    (psnr,), (flip,) = psnr_ax.get_lines(), flip_ax.get_lines()
+    assert list(psnr.get_ydata()) == [20.0, 23.0, 27.0] and list(flip.get_ydata()) == [0.4, 0.1]
+    same = lambda a, b: mcolors.to_rgba(a) == mcolors.to_rgba(b)  # noqa: E731
+    assert same(psnr_ax.yaxis.label.get_color(), psnr.get_color())
+    assert same(flip_ax.yaxis.label.get_color(), flip.get_color())
+    assert not same(psnr.get_color(), flip.get_color())
+    legends = [a.get_legend() for a in fig.axes if a.get_legend() is not None]
+    texts = [t.get_text() for lg in legends for t in lg.get_texts()]
+    assert any("PSNR" in t for t in texts) and any("FLIP" in t for t in texts), texts
+    from rcq.analysis.plots import overflowing_text
+
+    assert overflowing_text(fig) == []
+    real_close(fig)

@@ -726,12 +726,19 @@ def loss_plot(res: FitResult, path: str, title: str = "fit") -> None:
     it = np.arange(len(res.loss))
     ax[0].semilogy(it, np.maximum(res.loss, 1e-12))
     ax[0].set(xlabel="iteration", ylabel="image MSE (mean over views)", title=title)
-    ax[1].plot(it, res.psnr_db, label="PSNR (dB)")
-    ax[1].set(xlabel="iteration", ylabel="PSNR (dB)")
+    # each axis's label and ticks in its curve's colour, and a legend (review104: two curves, black axes, none)
+    lines = ax[1].plot(it, res.psnr_db, color="C0", label="PSNR (dB, left)")
+    ax[1].set(xlabel="iteration")
+    ax[1].set_ylabel("PSNR (dB)", color="C0")
+    ax[1].tick_params(axis="y", colors="C0")
     if res.flip:
         a2 = ax[1].twinx()
-        a2.plot(*zip(*res.flip, strict=True), "o-", color="C3", label="FLIP")
-        a2.set_ylabel("mean FLIP")
+        lines += a2.plot(*zip(*res.flip, strict=True), "o-", color="C3", label="mean FLIP (right; 0: identical)")
+        a2.set_ylabel("mean FLIP", color="C3")
+        a2.tick_params(axis="y", colors="C3")
+    top = a2 if res.flip else ax[1]  # the twin is drawn over ax[1]: its legend there, above the box, on no curve
+    top.legend(lines, [ln.get_label() for ln in lines], fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0),
+               ncol=2, frameon=False)
     _save(fig, path)
 
 
