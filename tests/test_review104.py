@@ -312,3 +312,38 @@ def test_fits_loss_figure_says_which_curve_is_psnr_and_which_flip(tmp_path):
 
     assert overflowing_text(fig) == []
     real_close(fig)
+
+
+def test_the_error_target_figure_names_each_point(tmp_path):
+    """The study's ``error_target.png``: time per frame against max error, uniform f against error_target.
+
+    Before: eight unnamed points (five rates, three targets); which rate or target each was could be read only
+    from results.json's lists. Now the figure is drawn from the section's numbers by
+    ``plots.error_target_plot`` (the study calls it, so results.json redraws it), each uniform point named
+    ``f=0.5`` ..., each error_target point by its target, ``4 LSB`` ...; the points are the numbers' (error,
+    seconds) pairs, a zero error at a decade below the least nonzero one as before."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rcq.analysis import plots
+
+    nums = {"rates": [0.5, 1, 2], "uniform": [[9.2, 0.008], [1.8, 0.012], [0.0, 0.016]],
+            "targets_lsb": [4.0, 0.25], "adaptive": [[0.0008, 0.049], [0.00005, 0.09]]}
+    kept = {}
+    real_close = plt.close
+    plt.close = lambda fig=None: kept.__setitem__("fig", fig)
+    try:
+        plots.error_target_plot(nums, str(tmp_path / "e.png"))
+    finally:
+        plt.close = real_close
+    ax = kept["fig"].axes[0]
+    assert "LSB" in ax.get_xlabel() and "seconds" in ax.get_ylabel()
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    assert list(lines["uniform f"].get_xdata()) == [9.2, 1.8, pytest.approx(5e-6)]  # 0: 5e-5 / 10
+    assert list(lines["uniform f"].get_ydata()) == [0.008, 0.012, 0.016]
+    assert list(lines["error_target"].get_xdata()) == [0.0008, 0.00005]
+    assert sorted(t.get_text() for t in ax.texts) == sorted(["f=0.5", "f=1", "f=2", "4 LSB", "0.25 LSB"])
+    assert plots.overflowing_text(kept["fig"]) == []
+    real_close(kept["fig"])

@@ -54,7 +54,9 @@ def test_quick_study(tmp_path, capsys):
     plots.flicker_plot(fl, str(tmp_path / "flicker_again.png"))
     pi = res["sections"]["preintegration"]["numbers"]
     plots.rate_error_plot(pi["rates"], pi["rmse"], str(tmp_path / "pi_again.png"), seconds=pi["seconds"])
-    for again, orig in (("flicker_again.png", "flicker.png"), ("pi_again.png", "preintegration.png")):
+    plots.error_target_plot(res["sections"]["error_target"]["numbers"], str(tmp_path / "et_again.png"))
+    for again, orig in (("flicker_again.png", "flicker.png"), ("pi_again.png", "preintegration.png"),
+                        ("et_again.png", "error_target.png")):
         np.testing.assert_array_equal(mpimg.imread(tmp_path / again), mpimg.imread(out / orig))
     curves = res["sections"]["precision"]["numbers"]["fig10"]["curves"]
     plots.error_vs_bits_plot(curves, str(tmp_path / "fig10_again.png"))

@@ -402,6 +402,30 @@ def sweep_speed_vs_error_plot(result, path: str) -> None:
     _save(fig, path, dpi=100)
 
 
+def error_target_plot(nums: dict, path: str) -> None:
+    """The study's error_target section (its numbers: ``rates`` and ``uniform``, ``targets_lsb`` and ``adaptive``,
+    each a list of (max error in LSB, warm seconds)): time against error, log-log, each point named by its rate
+    or target. Each error where it is (error_target's lie near 1e-4 LSB); a zero (an image equal to the
+    reference) a decade below the least nonzero one, the only place a log axis has for it."""
+    plt = _plt()
+    uniform, adaptive = nums["uniform"], nums["adaptive"]
+    zero = min([e for e, _ in uniform + adaptive if e > 0], default=1.0) / 10
+    fig, ax = plt.subplots(figsize=(5.4, 3.6))
+    for pts, names, marker, label in ((uniform, [f"f={f:g}" for f in nums["rates"]], "o-", "uniform f"),
+                                      (adaptive, [f"{t:g} LSB" for t in nums["targets_lsb"]], "s-", "error_target")):
+        xs = [e if e > 0 else zero for e, _ in pts]
+        ax.loglog(xs, [t for _, t in pts], marker, label=label)
+        for k, (x, (_, t), name) in enumerate(zip(xs, pts, names, strict=True)):  # above and below in turn
+            ax.annotate(name, (x, t), fontsize=7, ha="center", textcoords="offset points",
+                        xytext=(0, 6) if k % 2 == 0 else (0, -7), va="bottom" if k % 2 == 0 else "top")
+    ax.margins(x=0.12, y=0.15)
+    ax.set_xlabel("max error against f = 64 (LSB)")
+    ax.set_ylabel("seconds per frame (warm)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    _save(fig, path, dpi=100)
+
+
 def t_image_plot(t_img, path: str, title: str) -> None:
     """The per-pixel Welch t image, diverging colours clipped at |t| = 5; the verdict, wrapped, above."""
 

@@ -259,10 +259,7 @@ class Study:
                      {"rates": rates, "rmse": curves, "seconds": seconds, "first_s": first_s})
 
     def error_target(self):
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        from rcq.analysis.plots import error_target_plot
 
         res, lsb = self.res, 1.0 / 255.0
         rates = [0.5, 1, 2, 4, 8] if self.quick else [0.5, 1, 2, 4, 8, 16]
@@ -286,20 +283,9 @@ class Study:
         uniform = [timed("uniform", f) for f in rates]
         targets = [4.0, 1.0, 0.25]
         adaptive = [timed("adaptive", 0.5, error_target=t * lsb) for t in targets]
-        # Each error where it is (error_target's lie near 1e-4 LSB); a zero (an image equal to the reference)
-        # a decade below the least nonzero one, the only place a log axis has for it.
-        zero = min([e for e, _ in uniform + adaptive if e > 0], default=1.0) / 10
-        fig, ax = plt.subplots(figsize=(5, 3.2))
-        ax.loglog([e if e > 0 else zero for e, _ in uniform], [t for _, t in uniform], "o-", label="uniform f")
-        ax.loglog([e if e > 0 else zero for e, _ in adaptive], [t for _, t in adaptive], "s-", label="error_target")
-        ax.set_xlabel("max error against f = 64 (LSB)")
-        ax.set_ylabel("seconds per frame (warm)")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend()
         name = "error_target.png"
-        fig.tight_layout()
-        fig.savefig(os.path.join(self.out, name), dpi=100)
-        plt.close(fig)
+        error_target_plot({"rates": rates, "uniform": uniform, "targets_lsb": targets, "adaptive": adaptive},
+                          os.path.join(self.out, name))
         self.section("error_target", "Beyond the report: an error target instead of a rate",
                      "Demo scene, unshaded. error_target chooses each ray's step from a bound on its "
                      "quadrature error (rcq.march.adaptive); targets 4, 1 and 0.25 LSB against uniform f.",
