@@ -472,6 +472,14 @@ def _numbers(flag: str, text: str, counts) -> list[float]:
     return vals * 3 if len(vals) == 1 and 3 in counts else vals
 
 
+def _spacing_taken(prep, args) -> str:
+    """What the render's line adds where the scan's format holds no voxel spacing and --spacing gave none
+    (review104: a .npy of 0.8 x 1 x 2.5 mm voxels rendered as 1 mm cubes without a word)."""
+    if prep.scan.format not in ("npy", "raw") or args.spacing is not None:
+        return ""
+    return f"; 1 mm voxels: a .{prep.scan.format} holds no spacing, give --spacing X,Y,Z (mm) for the scan's own"
+
+
 def _render_scan(args) -> int:
     from rcq import scan as rs
     from rcq.errors import OptionError
@@ -502,12 +510,13 @@ def _render_scan(args) -> int:
         later = f", later frames {median:.3f} s each (median; kernel reused)" if rest else ""
         later += f"; {res['kept']} frames kept from an earlier run" if res.get("kept") else ""
         print(f"rendered {args.orbit} views of {args.scene} in {time.perf_counter() - t0:.1f} s (first frame "
-              f"{res['seconds'][0]:.3f} s{later}) -> {args.output}")
+              f"{res['seconds'][0]:.3f} s{later}{_spacing_taken(prep, args)}) -> {args.output}")
         return 0
     img = rs.render_scan(prep, args.output, alpha=args.alpha, raycast=raycast)
     h, w = img.shape[:2]
     print(f"rendered {args.scene} ({prep.info['preset']}, azimuth {prep.settings.azimuth:g}, elevation "
-          f"{prep.settings.elevation:g}) at {w}x{h} in {time.perf_counter() - t0:.3f} s -> {args.output}")
+          f"{prep.settings.elevation:g}{_spacing_taken(prep, args)}) at {w}x{h} in {time.perf_counter() - t0:.3f} s "
+          f"-> {args.output}")
     return 0
 
 
@@ -731,8 +740,8 @@ def cmd_scene(args) -> int:
                        os.path.splitext(os.path.basename(args.output))[0] + ".vol")
     import shlex
 
-    print(f"wrote {args.output} and {vol} ({prep.info['preset']}); render it with rcq render "
-          f"{shlex.quote(args.output)} -o out.png")
+    print(f"wrote {args.output} and {vol} ({prep.info['preset']}{_spacing_taken(prep, args)}); render it with rcq "
+          f"render {shlex.quote(args.output)} -o out.png")
     return 0
 
 

@@ -347,3 +347,26 @@ def test_the_error_target_figure_names_each_point(tmp_path):
     assert sorted(t.get_text() for t in ax.texts) == sorted(["f=0.5", "f=1", "f=2", "4 LSB", "0.25 LSB"])
     assert plots.overflowing_text(kept["fig"]) == []
     real_close(kept["fig"])
+
+
+@pytest.mark.parametrize("command", ["render", "scene"])
+def test_a_npy_scan_without_spacing_says_the_spacing_it_took(tmp_path, capsys, command):
+    """``rcq render scan.npy -o ct.png`` (and ``rcq scene scan.npy -o ct.xml``): a .npy holds voxels and no
+    geometry, so the voxels are 1 mm cubes unless --spacing says otherwise.
+
+    Before: the line said ``rendered scan.npy (ct-bone, azimuth 0, elevation 0) at 8x8 in 0.07 s -> ct.png``,
+    and a scan of 0.8 x 1 x 2.5 mm voxels came out squashed 2.5 times along z without a word. Now the line says
+    the 1 mm taken and the flag to give it; with ``--spacing 0.8,1,2.5`` the line says nothing of it."""
+    import numpy as np
+
+    vol = np.zeros((6, 5, 4), np.float32)
+    vol[2:4, 2:4, 1:3] = 1000.0
+    np.save(tmp_path / "scan.npy", vol)
+    out = str(tmp_path / ("ct.png" if command == "render" else "ct.xml"))
+    base = [command, str(tmp_path / "scan.npy"), "-o", out, "--res", "8"]
+    assert cli.main(base) == 0
+    said = capsys.readouterr().out
+    assert "1 mm" in said and "--spacing" in said and ".npy" in said, said
+    assert cli.main(base + ["--spacing", "0.8,1,2.5"]) == 0
+    said = capsys.readouterr().out
+    assert "--spacing" not in said and "1 mm" not in said, said
