@@ -1014,7 +1014,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "with --orbit .mp4 or .gif")
     r.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE",
                    help="fill the scene's <default name=...>, as Mitsuba's -D does")
-    r.add_argument("--spp", type=_positive, default=None, help="samples per pixel (default: the scene's)")
+    r.add_argument("--spp", type=_positive, default=None,
+                   help="samples per pixel (default: the scene's; a scan's: 1)")
     r.add_argument("-s", "--sensor", type=_index, default=None, metavar="INDEX",
                    help="XML scene: index of the sensor to render, in declaration order (default 0), as Mitsuba's -s")
     r.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
@@ -1048,7 +1049,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "is the one whose consecutive values are differenced")
     w.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     w.add_argument("--reference", action="append", metavar="NAME=VALUE",
-                   help="settings of a reference render (e.g. samples_per_voxel=64): every render's error against it")
+                   help="settings of a reference render (e.g. samples_per_voxel=64): every render's error against "
+                        "it, and speed_vs_error.png (seconds against that error)")
     w.add_argument("--integrator", choices=("raycast",), default=None,
                    help="sweep with raycast in place of the scene's own integrator (e.g. volpath's: its settings "
                         "such as max_depth are not used; said in a line), its options from --param")

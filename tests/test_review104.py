@@ -370,3 +370,27 @@ def test_a_npy_scan_without_spacing_says_the_spacing_it_took(tmp_path, capsys, c
     assert cli.main(base + ["--spacing", "0.8,1,2.5"]) == 0
     said = capsys.readouterr().out
     assert "--spacing" not in said and "1 mm" not in said, said
+
+
+def test_help_says_what_the_flags_do(capsys):
+    """``rcq sweep --help`` and ``rcq render --help`` against what the commands do.
+
+    Before: sweep's ``--reference`` said "every render's error against it", not the figure it now draws; render's
+    ``--spp`` said "(default: the scene's)", but a scan has no scene file and renders at 1 spp (rcq.scan.prepare's
+    default; ``rcq scene --spp`` said "default 1"). Now both say so."""
+    import re
+
+    def helped(*argv):
+        with pytest.raises(SystemExit):
+            cli.build_parser().parse_args([*argv, "--help"])
+        return re.sub(r"\s+", " ", capsys.readouterr().out)
+
+    assert "speed_vs_error.png" in helped("sweep")
+    text = helped("render")
+    spp = text[text.index("--spp SPP samples"):][:120]
+    assert "scan" in spp and "1" in spp, spp
+    import inspect
+
+    from rcq.scan import render as scan_render
+
+    assert inspect.signature(scan_render.prepare).parameters["spp"].default == 1
