@@ -394,3 +394,31 @@ def test_help_says_what_the_flags_do(capsys):
     from rcq.scan import render as scan_render
 
     assert inspect.signature(scan_render.prepare).parameters["spp"].default == 1
+
+
+def test_precision_refuses_a_folder_where_its_table_goes_before_rendering(tmp_path, capsys):
+    """``rcq precision fog -o pr --quick`` where ``pr/fig10.csv`` is a folder.
+
+    Before: every render of figs. 10-13 and the square-root encoding ran (13 s, four result lines on stdout),
+    then ``cannot write 'pr/fig10.csv': a folder of that name is in the way``. Now that line comes first,
+    nothing rendered (no ``fig. 10`` line)."""
+    out = tmp_path / "pr"
+    (out / "fig10.csv").mkdir(parents=True)
+    rc = cli.main(["precision", "fog", "-o", str(out), "--quick"])
+    cap = capsys.readouterr()
+    assert rc == 2 and "fig10.csv" in cap.err and "in the way" in cap.err, cap.err
+    assert "fig. 10" not in cap.out, cap.out
+    assert sorted(os.listdir(out)) == ["fig10.csv"]
+
+
+def test_the_output_lists_name_what_the_commands_write(tmp_path):
+    """The names checked up front are the files the commands write: compare's and precision's OUTPUTS are the
+    names their code passes to ``put`` (read from the source, so that a file added later is not missed)."""
+    import inspect
+    import re
+
+    from rcq.analysis import compare, precision_study
+
+    for mod in (compare, precision_study):
+        put = set(re.findall(r'put\("([^"]+)"\)', inspect.getsource(mod)))
+        assert put == set(mod.OUTPUTS), (mod.__name__, put)

@@ -49,10 +49,17 @@ def _save_csv(path, header, rows):
         w.writerows(rows)
 
 
+#: the files a precision run writes into its folder
+OUTPUTS = ("fig10.csv", "fig10_error_vs_bits.png", "fig11_fog_lsb.png", "fig12_13_buffers.png", "sqrt.csv",
+           "sqrt_encoding.png", "precision.json")
+
+
 def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: float = 1.0,
                   progress=print) -> dict:
     """The figures, tables and ``precision.json`` in ``out_dir``, moved there together at the end
     (:func:`rcq.io.images.staged`): an interrupted run leaves an earlier one's files whole."""
+    if os.path.isdir(out_dir):  # a folder where a file goes: said before the renders, not after them (review104)
+        io.refuse_folders(out_dir, OUTPUTS)
     with io.staged(out_dir) as put:
         return _precision(scene_path, put, quick=quick, f=f, progress=progress)
 
