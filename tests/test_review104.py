@@ -422,3 +422,44 @@ def test_the_output_lists_name_what_the_commands_write(tmp_path):
     for mod in (compare, precision_study):
         put = set(re.findall(r'put\("([^"]+)"\)', inspect.getsource(mod)))
         assert put == set(mod.OUTPUTS), (mod.__name__, put)
+
+
+def test_compares_speed_against_error_names_its_references(tmp_path, capsys, monkeypatch):
+    """``rcq compare absorb -o cmp --quick --res 8``: ``speed_vs_error.png`` draws raycast's rows and volpath's
+    against "the reference".
+
+    Before: the figure's only word on it was its y label, "RMSE against the reference (whole frame)"; which
+    reference was said in the progress lines alone (raycast at f = 64 with the scene's options for raycast's
+    rows, raycast's defaults at f = 16 for volpath's), not in the figure a reader keeps. Now the figure's title
+    names both, with the f values compare.json's ``volpath_reference`` holds."""
+    import json
+
+    from rcq.analysis import plots
+
+    seen = {}
+    real = plots.speed_vs_error_plot
+
+    def spy(rows, path, **kwargs):
+        seen.update(kwargs)
+        kept = {}
+        import matplotlib.pyplot as plt
+
+        real_close = plt.close
+        plt.close = lambda fig=None: kept.__setitem__("fig", fig)
+        try:
+            real(rows, path, **kwargs)
+        finally:
+            plt.close = real_close
+        seen["title"] = kept["fig"].axes[0].get_title()
+        seen["overflow"] = plots.overflowing_text(kept["fig"])
+        real_close(kept["fig"])
+
+    monkeypatch.setattr(plots, "speed_vs_error_plot", spy)
+    out = tmp_path / "cmp"
+    rc = cli.main(["compare", "absorb", "-o", str(out), "--quick", "--res", "8", "-q"])
+    assert rc == 0, capsys.readouterr().err
+    res = json.loads((out / "compare.json").read_text())
+    f_ref = res["volpath_reference"]["f"]
+    assert "raycast f=64" in seen["title"] and f"raycast f={f_ref:g}" in seen["title"], seen
+    assert "volpath" in seen["title"]
+    assert seen["overflow"] == []

@@ -1118,7 +1118,10 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     if raycast_mc:
         progress(monte_carlo_line(env_n, spp_rc))
     result["raycast_rows"] = {"spp": spp_rc, "env_samples": env_n}
-    speed_vs_error_plot(rows, put("speed_vs_error.png"))
+    own_text = " with the scene's options" if own else ""
+    speed_vs_error_plot(rows, put("speed_vs_error.png"),  # which reference, in the figure (review104)
+                        reference=f"raycast f=64{own_text} at {spp_rc} spp for raycast's rows; raycast "
+                                  f"f={f_ref:g} (its defaults) at each row's spp for volpath's")
 
     # 3. multiple scattering left out
     if scattering:

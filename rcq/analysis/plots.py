@@ -343,8 +343,9 @@ def _log_ticks(axis, values) -> None:
     axis.set_minor_formatter(NullFormatter())
 
 
-def speed_vs_error_plot(rows, path: str) -> None:
-    """Log-log RMSE against render seconds, one curve per method."""
+def speed_vs_error_plot(rows, path: str, reference: str | None = None) -> None:
+    """Log-log RMSE against render seconds, one curve per method; ``reference``: what the errors are against, the
+    figure's title."""
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 4.2))
@@ -361,6 +362,8 @@ def speed_vs_error_plot(rows, path: str) -> None:
         ax.axhline(target, color="grey", lw=0.6, ls=":")
     ax.set_xlabel("seconds per image (after warm-up)")
     ax.set_ylabel("RMSE against the reference (whole frame)")
+    if reference:
+        ax.set_title(_wrap(f"reference: {reference}", 80), fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     _save(fig, path, dpi=100)
