@@ -463,3 +463,38 @@ def test_compares_speed_against_error_names_its_references(tmp_path, capsys, mon
     assert "raycast f=64" in seen["title"] and f"raycast f={f_ref:g}" in seen["title"], seen
     assert "volpath" in seen["title"]
     assert seen["overflow"] == []
+
+
+def test_a_contact_sheet_with_a_reference_gives_each_cells_error_beside_its_time(tmp_path, monkeypatch):
+    """``rcq sweep ... --reference f=16``: the contact sheet's cell titles.
+
+    Before: ``f=0.5 / order=pre / 0.003 s``: the time alone, the error against the reference in results.csv.
+    Now the RMSE over the medium's pixels (the frame's where a record has none) follows the time:
+    ``0.003 s, RMSE 0.0298``, and a line at the top says against what (``RMSE: against the reference f=16``)
+    and over which pixels; a sheet without a reference is as before."""
+    import numpy as np
+
+    from rcq.analysis import plots
+    from rcq.analysis.sweep import SweepResult
+
+    drawn = {}
+    real_save = plots._save
+
+    def keep(fig, path, dpi=100):
+        drawn["texts"] = [t.get_text() for t in fig.findobj(plots._plt().Text)]
+        drawn["overflow"] = plots.overflowing_text(fig)
+        real_save(fig, path, dpi)
+
+    monkeypatch.setattr(plots, "_save", keep)
+    images = {(f,): np.full((6, 6, 3), 0.1 * k, np.float32) for k, f in enumerate(("0.5", "1"), 1)}
+    with_ref = SweepResult([("f", ["0.5", "1"])], reference={"f": "16"}, records=[
+        {"config": {"f": "0.5"}, "seconds": 0.003, "rmse_vs_reference": 0.0228, "rmse_vs_reference_medium": 0.0298},
+        {"config": {"f": "1"}, "seconds": 0.011, "rmse_vs_reference": 0.0203}])
+    plots.contact_sheet(with_ref, images, str(tmp_path / "a.png"))
+    text = " ".join(drawn["texts"]).replace("\n", " ")
+    assert "0.003 s, RMSE 0.0298" in text and "0.011 s, RMSE 0.0203" in text, text
+    assert "RMSE: against the reference f=16" in text, text  # the sheet says against what, over which pixels
+    assert drawn["overflow"] == []
+    without = SweepResult([("f", ["0.5", "1"])], records=[{"config": {"f": f}, "seconds": 0.01} for f in ("0.5", "1")])
+    plots.contact_sheet(without, images, str(tmp_path / "b.png"))
+    assert "RMSE" not in " ".join(drawn["texts"])

@@ -216,6 +216,9 @@ def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) ->
                 continue
             pic = images[values]
             when = " (earlier run)" if rec.get("kept") else ""  # a resumed sweep's kept image: its time then
+            # with a reference, its error beside its time (review104: the time alone)
+            err = rec.get("rmse_vs_reference_medium", rec.get("rmse_vs_reference"))
+            when += f", RMSE {err:.3g}" if err is not None else ""
             top.append((_wrap(f"{label}\n{rec['seconds']:.3f} s{when}", 26),
                         _fit_cell(pic if pic.dtype == np.uint8 else thumbnail(pic), SHEET_CELL)))
             if fv == all_first[0]:
@@ -238,6 +241,14 @@ def contact_sheet(result, images: dict, path: str, diffs: dict | None = None) ->
             shown.append(f"{len(rows)} of the {n_rows} combinations of {', '.join(n for n, _ in others)}")
         suptitle = _wrap(f"{' and '.join(shown)} shown, evenly spaced (every image, difference and number: "
                          "in the folder and results.csv)", 30 * len(first_vals))
+    errs = [r for r in result.records if "rmse_vs_reference" in r]
+    if errs:  # what the cells' RMSE is against, and over which pixels
+        ref = ", ".join(f"{n}={v}" for n, v in (getattr(result, "reference", None) or {}).items())
+        where = "the medium's pixels" if all("rmse_vs_reference_medium" in r for r in errs) else \
+            "the medium's pixels (the whole frame where a cell's film has no medium mask)" \
+            if any("rmse_vs_reference_medium" in r for r in errs) else "the whole frame"
+        suptitle = _wrap(f"RMSE: against the reference {ref}, linear, over {where}", 30 * len(first_vals)) + \
+            ("\n" + suptitle if suptitle else "")
     any_diff = any(pic is not None for row in cells[1::2] for _, pic in row)
     # The geometry, in pixels: each row's title band as tall as its tallest title, its pictures' band as tall
     # as its tallest picture (a picture at the top of its cell, centred across it).
