@@ -498,3 +498,24 @@ def test_a_contact_sheet_with_a_reference_gives_each_cells_error_beside_its_time
     without = SweepResult([("f", ["0.5", "1"])], records=[{"config": {"f": f}, "seconds": 0.01} for f in ("0.5", "1")])
     plots.contact_sheet(without, images, str(tmp_path / "b.png"))
     assert "RMSE" not in " ".join(drawn["texts"])
+
+
+@pytest.mark.parametrize("flags, named", [
+    (["--param", "f=0.5,100"], "--param f=100"),
+    (["--param", "f=0.5,1", "--reference", "f=100"], "--reference f=100"),
+    (["--param", "spp=1,2", "-D", "f=100"], "--param spp=1 -D f=100"),  # the -D that may be the cause named too
+])
+def test_a_swept_default_out_of_range_is_named_by_its_flag(tmp_path, capsys, flags, named):
+    """``rcq sweep demo --param f=0.5,100`` (or ``--reference f=100``): ``f`` is the scene's ``<default>`` that
+    its XML passes to raycast's samples_per_voxel.
+
+    Before: ``rcq: error: raycast: 'samples_per_voxel' must lie in [0.5, 64] (got 100.0)``: neither the flag
+    nor the value given (``f=100``) named, as review74 had done for options given by name
+    (``--param samples_per_voxel=100`` says ``sweep: --param samples_per_voxel=100: ...``). Now the flag and the
+    value lead the line (with the -D values the scene was loaded with), the range after it; nothing written."""
+    out = tmp_path / "sw"
+    rc = cli.main(["sweep", "demo", *flags, "-o", str(out), "-q"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.startswith(f"rcq: error: sweep: {named}: ") and "must lie in [0.5, 64] (got 100.0)" in err, err
+    assert not out.exists()

@@ -441,7 +441,17 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
             progress(f"checking the {len(configs)} combinations before writing anything: the scene loaded "
                      f"{len(seen)} of {loads} times in {time.perf_counter() - t0:.0f} s ...")
         if renderer is False:
-            scene = load_scene_with(scene_path, scene_defs)
+            try:
+                scene = load_scene_with(scene_path, scene_defs)
+            except OptionError as exc:  # a swept <default>'s value the scene passes to raycast, out of its range
+                swept = [k for k in config if k not in OPTION_NAMES]
+                if not swept:
+                    raise
+                # review104: "raycast: 'samples_per_voxel' must lie in [0.5, 64] (got 100.0)" for --param f=100
+                flag = "--reference" if reference and config is configs[-1] else "--param"
+                given = " ".join([f"{flag} {k}={config[k]}" for k in swept]
+                                 + [f"-D {k}={v}" for k, v in (defines or {}).items() if k not in config])
+                raise OptionError(f"sweep: {given}: {str(exc).removeprefix('raycast: ')}") from None
             check_scene(scene, spp)
             integ = _integrator(scene, integrator)
             if integ is not None and not seen and progress is not None:  # as rcq render says it
