@@ -1315,7 +1315,11 @@ def _main(argv) -> int:
     except Exception as exc:  # one clear line instead of a traceback
         if _interruption(exc) is not None:  # Ctrl-C inside a render arrives wrapped in Dr.Jit's error
             return _interrupted(_interruption(exc), argv)
-        print(f"rcq: error: {_no_space(exc, getattr(args, 'output', None)) or _friendly(exc)}", file=sys.stderr)
+        said = _no_space(exc, getattr(args, "output", None)) or _friendly(exc)
+        if said.startswith("raycast: ") and getattr(args, "define", None):  # an option the XML's $name set
+            # review104: "raycast: 'samples_per_voxel' must lie in [0.5, 64] (got 100.0)" for -D f=100
+            said += f" (the scene loaded with {' '.join('-D ' + d for d in args.define)})"
+        print(f"rcq: error: {said}", file=sys.stderr)
         if os.environ.get("RCQ_DEBUG"):
             raise
         return 2

@@ -519,3 +519,24 @@ def test_a_swept_default_out_of_range_is_named_by_its_flag(tmp_path, capsys, fla
     assert rc == 2
     assert err.startswith(f"rcq: error: sweep: {named}: ") and "must lie in [0.5, 64] (got 100.0)" in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("command", ["render", "fit"])
+def test_a_default_out_of_raycasts_range_names_the_d_that_filled_it(tmp_path, capsys, command):
+    """``rcq render demo -D f=100 -o x.png`` (or ``rcq fit demo target.exr -D f=100 ...``): demo's XML passes
+    ``$f`` to raycast's samples_per_voxel.
+
+    Before: ``rcq: error: raycast: 'samples_per_voxel' must lie in [0.5, 64] (got 100.0)``: nothing on the line
+    was what the user typed. Now it ends ``(the scene loaded with -D f=100)``; a bad value that no -D gave is
+    said as before (``--raycast samples_per_voxel=100`` names its flag first, review80)."""
+    args = {"render": ["render", "demo", "-D", "f=100", "-o", str(tmp_path / "x.png")],
+            "fit": ["fit", "demo", str(tmp_path / "nosuch.exr"), "-D", "f=100", "-o", str(tmp_path / "fit")]}
+    if command == "fit":
+        args["fit"][2] = _target(tmp_path, capsys)
+    rc = cli.main(args[command])
+    err = capsys.readouterr().err
+    assert rc == 2 and "must lie in [0.5, 64] (got 100.0)" in err, err
+    assert err.rstrip().endswith("(the scene loaded with -D f=100)"), err
+    rc = cli.main(["render", "demo", "--raycast", "samples_per_voxel=100", "-o", str(tmp_path / "x.png")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("rcq: error: --raycast samples_per_voxel=100: ") and "-D" not in err, err
