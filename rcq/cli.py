@@ -758,7 +758,7 @@ def cmd_sweep(args) -> int:
     skipped = f" ({len(result.skipped)} combination{'s' if len(result.skipped) > 1 else ''} skipped: " \
         f"{', '.join(list(result.skipped)[:3])}{', ...' if len(result.skipped) > 3 else ''}; why in results.json)" \
         if result.skipped else ""
-    figure = ", speed_vs_error.png" if result.reference else ""  # review104
+    figure = ", sweep_speed_vs_error.png" if result.reference else ""  # review104
     print(f"{rendered} renders{skipped} -> {args.output}/results.json, results.csv, contact_sheet.png{figure}")
     return 0
 
@@ -1050,7 +1050,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     w.add_argument("--reference", action="append", metavar="NAME=VALUE",
                    help="settings of a reference render (e.g. samples_per_voxel=64): every render's error against "
-                        "it, and speed_vs_error.png (seconds against that error)")
+                        "it, and sweep_speed_vs_error.png (seconds against that error)")
     w.add_argument("--integrator", choices=("raycast",), default=None,
                    help="sweep with raycast in place of the scene's own integrator (e.g. volpath's: its settings "
                         "such as max_depth are not used; said in a line), its options from --param")

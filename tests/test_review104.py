@@ -102,7 +102,8 @@ def test_a_sweep_with_a_reference_draws_its_speed_against_error(tmp_path, capsys
 
     Before: the folder held the images, results.csv/json (``seconds``, ``rmse_vs_reference``,
     ``rmse_vs_reference_medium``) and the contact sheet, whose titles give the time alone: no figure of speed
-    against error (``rcq compare`` and the study draw one). Now ``speed_vs_error.png``: one curve per
+    against error (``rcq compare`` and the study draw one). Now ``sweep_speed_vs_error.png`` (not compare's
+    ``speed_vs_error.png``, which a sweep into a compare's folder would overwrite): one curve per
     combination of the other parameters (here ``order=pre``, ``order=post``), each point a record's seconds
     (x) and RMSE against the reference over the medium's pixels (y), named by its value of the first
     parameter; the points drawn are results.json's numbers (checked here by catching the plot's calls), its axes
@@ -125,8 +126,8 @@ def test_a_sweep_with_a_reference_draws_its_speed_against_error(tmp_path, capsys
                    "-D", "res=12", "-o", str(out), "-q"])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
-    assert "speed_vs_error.png" in cap.out
-    assert (out / "speed_vs_error.png").stat().st_size > 1000
+    assert "sweep_speed_vs_error.png" in cap.out
+    assert (out / "sweep_speed_vs_error.png").stat().st_size > 1000
     res = json.loads((out / "results.json").read_text())
     curves = {label: (xs, ys) for xs, ys, label in drawn}
     assert set(curves) == {"order=pre", "order=post"}, curves
@@ -138,7 +139,7 @@ def test_a_sweep_with_a_reference_draws_its_speed_against_error(tmp_path, capsys
         assert all(y > 0 for y in ys)  # f <= 2 against f = 16: none is the reference's image
     from PIL import Image
 
-    assert Image.open(out / "speed_vs_error.png").size[0] >= 500
+    assert Image.open(out / "sweep_speed_vs_error.png").size[0] >= 500
 
     # without --reference: no figure, and the earlier one goes into earlier/ with the tables it belonged to
     drawn.clear()
@@ -146,9 +147,9 @@ def test_a_sweep_with_a_reference_draws_its_speed_against_error(tmp_path, capsys
                    "-o", str(out), "-q"])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
-    assert not drawn and "speed_vs_error.png" not in cap.out
-    assert not (out / "speed_vs_error.png").exists()
-    assert (out / "earlier" / "speed_vs_error.png").exists()
+    assert not drawn and "sweep_speed_vs_error.png" not in cap.out
+    assert not (out / "sweep_speed_vs_error.png").exists()
+    assert (out / "earlier" / "sweep_speed_vs_error.png").exists()
 
 
 def test_the_sweeps_speed_against_error_labels_its_axes_with_units(tmp_path):
@@ -385,7 +386,7 @@ def test_help_says_what_the_flags_do(capsys):
             cli.build_parser().parse_args([*argv, "--help"])
         return re.sub(r"\s+", " ", capsys.readouterr().out)
 
-    assert "speed_vs_error.png" in helped("sweep")
+    assert "sweep_speed_vs_error.png" in helped("sweep")
     text = helped("render")
     spp = text[text.index("--spp SPP samples"):][:120]
     assert "scan" in spp and "1" in spp, spp
@@ -540,3 +541,33 @@ def test_a_default_out_of_raycasts_range_names_the_d_that_filled_it(tmp_path, ca
     rc = cli.main(["render", "demo", "--raycast", "samples_per_voxel=100", "-o", str(tmp_path / "x.png")])
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("rcq: error: --raycast samples_per_voxel=100: ") and "-D" not in err, err
+
+
+def test_a_sweep_into_a_compare_folder_leaves_compares_figure_alone(tmp_path, capsys):
+    """``rcq compare absorb -o out`` then ``rcq sweep absorb ... -o out`` (with and without --reference): the
+    compare's files are not the sweep's.
+
+    With the sweep's figure named ``speed_vs_error.png`` (this review's first version) the sweep with a reference
+    wrote its figure over compare's, beside compare.json, without a word, and a sweep without one moved compare's
+    into ``earlier/``. The sweep's figure is ``sweep_speed_vs_error.png``: compare's ``speed_vs_error.png``
+    keeps its bytes through both sweeps."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "speed_vs_error.png").write_bytes(b"compare's figure")
+    (out / "compare.json").write_text("{}")
+    for ref in (["--reference", "samples_per_voxel=8"], []):
+        rc = cli.main(["sweep", "absorb", "--param", "samples_per_voxel=1,2", *ref, "-D", "res=8", "-o", str(out),
+                       "-q"])
+        assert rc == 0, capsys.readouterr().err
+        assert (out / "speed_vs_error.png").read_bytes() == b"compare's figure"
+    assert not (out / "earlier" / "speed_vs_error.png").exists()
+    assert (out / "earlier" / "sweep_speed_vs_error.png").exists()  # the sweep's own, moved by the second sweep
+
+
+def test_a_name_both_swept_and_in_the_reference_is_named_once(tmp_path, capsys):
+    """``rcq sweep absorb --param f=1,2 --reference f=8`` (absorb has no default ``f``). Before:
+    ``sweep: 'f', 'f' is neither a raycast option nor a default of 'absorb.xml'``; now ``'f'`` once."""
+    rc = cli.main(["sweep", "absorb", "--param", "f=1,2", "--reference", "f=8", "-D", "res=8",
+                   "-o", str(tmp_path / "sw")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "sweep: 'f' is neither a raycast option nor a default of 'absorb.xml'" in err, err

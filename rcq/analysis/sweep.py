@@ -16,7 +16,7 @@ renders every combination and writes, into the output folder:
 * with ``--reference name=value ...``: ``reference.exr`` (its record and key in
   ``reference.json``: kept on a rerun while the key matches, as the images are;
   its settings in ``results.json``) and every record's RMSE and maximum error
-  against it, and ``speed_vs_error.png``: each record's warm seconds against its RMSE
+  against it, and ``sweep_speed_vs_error.png``: each record's warm seconds against its RMSE
   (over the medium's pixels), one curve per combination of the other parameters;
 * ``contact_sheet.png``: all images, one row per combination of the other
   parameters, one column per value of the first, differences beneath (at most
@@ -357,7 +357,7 @@ def _check_names(scene_path: str, names) -> None:
     # the scene's defaults, its included files' and its $names, as a -D fills them (review76: a <default> of
     # an included part.xml was refused, which `rcq render -D` fills)
     declared = scene_parameters(scene_path)
-    bad = [n for n in names if n not in OPTION_NAMES and n not in declared]
+    bad = list(dict.fromkeys(n for n in names if n not in OPTION_NAMES and n not in declared))  # once each
     if bad:
         raise OptionError(f"sweep: {', '.join(map(repr, bad))} is neither a raycast option nor a default of "
                           f"{os.path.basename(scene_path)!r} (its defaults: {', '.join(declared) or 'none'}; "
@@ -542,7 +542,7 @@ def _render_twice(scene, spp, seed: int, integrator=None):
 
 #: a sweep with a reference: its records' seconds against their RMSE
 #: (:func:`rcq.analysis.plots.sweep_speed_vs_error_plot`)
-SPEED_VS_ERROR = "speed_vs_error.png"
+SPEED_VS_ERROR = "sweep_speed_vs_error.png"  # compare writes speed_vs_error.png: not the same name
 
 
 def _stale_tables(out_dir: str, stems, cleared: list) -> None:
@@ -582,7 +582,7 @@ def _sweep_outputs(out_dir: str) -> list[str]:
 
 
 #: what a sweep writes whatever its parameters: without a manifest, a folder holding one is not rcq's to fill
-_TABLES = ("results.csv", "contact_sheet.png", "reference.png")
+_TABLES = ("results.csv", "contact_sheet.png", "reference.png", SPEED_VS_ERROR)
 
 
 def _records_scene(out_dir: str, here: str, sha: str) -> str:
