@@ -571,3 +571,36 @@ def test_a_name_both_swept_and_in_the_reference_is_named_once(tmp_path, capsys):
                    "-o", str(tmp_path / "sw")])
     err = capsys.readouterr().err
     assert rc == 2 and "sweep: 'f' is neither a raycast option nor a default of 'absorb.xml'" in err, err
+
+
+def test_a_time_axis_within_one_decade_still_has_labels(tmp_path):
+    """The new figures' time axes (log): seconds 0.022 to 0.041 lie between two powers of ten. With the minor
+    labels switched off (this review's first version of the pre-integration panel) such an axis had no label at
+    all; with matplotlib's own, a span under a decade labelled every minor tick (``3x10^-3`` over ``4x10^-3``).
+    Now plain numbers at 1, 2 and 5 of each decade, and at every tick of a view under 0.8 of a decade: here
+    ``0.03`` and ``0.04``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rcq.analysis import plots
+
+    kept = {}
+    real_close = plt.close
+    plt.close = lambda fig=None: kept.__setitem__("fig", fig)
+    try:
+        plots.rate_error_plot([0.5, 1], {"post": [0.2, 0.1]}, str(tmp_path / "a.png"),
+                              seconds={"post": [0.022, 0.041]})
+    finally:
+        plt.close = real_close
+    fig = kept["fig"]
+    fig.canvas.draw()
+    axis = fig.axes[1].xaxis
+    lo, hi = sorted(axis.get_view_interval())
+    shown = [t.get_text() for t in axis.get_ticklabels(minor=True) + axis.get_ticklabels()
+             if t.get_text() and lo <= t.get_position()[0] <= hi]
+    assert "0.03" in shown and "0.04" in shown, shown
+    assert not any("10^" in t or "times" in t for t in shown), shown
+    assert plots.overflowing_text(fig) == []
+    real_close(fig)

@@ -354,6 +354,25 @@ def _log_ticks(axis, values) -> None:
     axis.set_minor_formatter(NullFormatter())
 
 
+def _seconds_ticks(axis) -> None:
+    """A log axis of seconds labelled in plain numbers at 1, 2 and 5 of each decade, at every tick where the
+    view spans under 0.8 of a decade (its few ticks have room): matplotlib's own labelled every minor tick of a
+    span under a decade (3x10^-3 and 4x10^-3 overlapped), and minor labels off left a span between two powers of
+    ten without a label."""
+    import math
+
+    def label(x, pos):
+        if x <= 0:
+            return ""
+        lo, hi = sorted(axis.get_view_interval())
+        m = x / 10 ** math.floor(math.log10(x) + 1e-9)
+        narrow = lo > 0 and math.log10(hi / lo) < 0.8
+        return f"{x:g}" if narrow or any(abs(m - k) < 1e-6 for k in (1, 2, 5)) else ""
+
+    axis.set_major_formatter(label)
+    axis.set_minor_formatter(label)
+
+
 def speed_vs_error_plot(rows, path: str, reference: str | None = None) -> None:
     """Log-log RMSE against render seconds, one curve per method; ``reference``: what the errors are against, the
     figure's title."""
@@ -407,6 +426,7 @@ def sweep_speed_vs_error_plot(result, path: str) -> None:
                         textcoords="offset points")
     ax.margins(x=0.12, y=0.15)
     ref = ", ".join(f"{n}={v}" for n, v in (result.reference or {}).items())
+    _seconds_ticks(ax.xaxis)
     ax.set_xlabel("seconds per image (warm: median of the repeated renders)")
     where = "the medium's pixels" if medium else "the whole frame"
     ax.set_ylabel(f"RMSE against the reference {ref}\n(linear radiance, over {where})", fontsize=9)
@@ -488,10 +508,7 @@ def rate_error_plot(rates, curves: dict, path: str, seconds: dict | None = None)
                 sx.annotate(f"f={f:g}", (s, e), fontsize=7, ha="center", textcoords="offset points",
                             xytext=(0, 6) if k % 2 == 0 else (0, -7), va="bottom" if k % 2 == 0 else "top")
         sx.margins(x=0.12, y=0.15)
-        from matplotlib.ticker import NullFormatter
-
-        sx.xaxis.set_minor_formatter(NullFormatter())  # a span under a decade labelled every minor tick, overlapping
-        sx.xaxis.set_major_formatter(lambda x, pos: f"{x:g}")
+        _seconds_ticks(sx.xaxis)
         sx.set_xlabel("seconds per frame (warm)")
     for a in axes:
         a.set_ylabel("RMSE against post at f = 64")
