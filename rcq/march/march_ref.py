@@ -99,26 +99,34 @@ def march_ref(grid: Grid, opts: RaycastOptions, o, d, maxt=np.inf, lights=(), vi
     return (None if opts.tf is None and source is None else C), T
 
 
-def _mean_neg_log(wa, wb):
-    r"""The mean of :math:`-\ln w` over w running linearly from ``wa`` to ``wb`` (>= 0, element-wise).
+def _mean_neg_log(aa, ab):
+    r"""The mean of :math:`-\ln w` over w = 1 - alpha running linearly from ``1 - aa`` to ``1 - ab`` (the
+    opacities aa, ab in [0, 1], element-wise).
 
-    :math:`\frac{1}{w_b - w_a}\int_{w_a}^{w_b} -\ln w\,dw = 1 - \frac{w_b \ln w_b - w_a \ln w_a}{w_b - w_a}`
-    (with :math:`0 \ln 0 = 0`: a piece that becomes opaque at one end has the finite mean
-    :math:`1 - \ln w_a`). Where the ends nearly agree that difference cancels; with the midpoint m and
-    :math:`r = (w_b - w_a)/(w_a + w_b)`, the mean of :math:`-\ln(m(1+x))` over :math:`x \in [-r, r]` is
+    With :math:`w_a = 1 - a_a`, :math:`w_b = 1 - a_b`: :math:`\frac{1}{w_b - w_a}\int_{w_a}^{w_b} -\ln w\,dw =
+    1 - \frac{w_b \ln w_b - w_a \ln w_a}{w_b - w_a}` (with :math:`0 \ln 0 = 0`: a piece that becomes opaque
+    at one end has the finite mean :math:`1 - \ln w_a`). Where the ends nearly agree that difference cancels;
+    with the midpoint :math:`m = 1 - \bar a`, :math:`\bar a = (a_a + a_b)/2`, and :math:`r = (w_b - w_a)/(w_a +
+    w_b) = (a_a - a_b)/(2 - a_a - a_b)`, the mean of :math:`-\ln(m(1+x))` over :math:`x \in [-r, r]` is
     :math:`-\ln m + \sum_{k \ge 1} r^{2k}/(2k(2k+1)) = -\ln m + r^2/6 + r^4/20 + r^6/42 + O(r^8)`, used for
-    :math:`|r| < 10^{-3}` (the omitted terms below :math:`10^{-25}`). m = 0 (opaque throughout): +inf."""
-    m = 0.5 * (wa + wb)
+    :math:`|r| < 10^{-3}` (the omitted terms below :math:`10^{-25}`), with :math:`-\ln m` as
+    ``-log1p(-abar)``: from the opacities, not from w, since ``1 - a`` rounds a fog's a = 1e-12 to 1e-4
+    relatively (the twin's pre-integrated colour was 7e-5 off there, review103). The direct form is taken
+    only where :math:`|r| \ge 10^{-3}`, i.e. an opacity of at least 2e-3, where ``1 - a`` keeps its digits.
+    m = 0 (opaque throughout): +inf."""
+    aa = np.asarray(aa, np.float64)
+    ab = np.asarray(ab, np.float64)
+    abar = 0.5 * (aa + ab)
+    wa, wb = 1.0 - aa, 1.0 - ab
     with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(m > 0.0, (wb - wa) / (wa + wb), 0.0)
+        r = np.where(abar < 1.0, (aa - ab) / (2.0 - aa - ab), 0.0)
         r2 = r * r
-        series = -np.log(m) + r2 * (1.0 / 6.0 + r2 * (1.0 / 20.0 + r2 / 42.0))
+        series = -np.log1p(-abar) + r2 * (1.0 / 6.0 + r2 * (1.0 / 20.0 + r2 / 42.0))
         xlx = lambda w: np.where(w > 0.0, w * np.log(np.where(w > 0.0, w, 1.0)), 0.0)  # noqa: E731
         direct = 1.0 - (xlx(wb) - xlx(wa)) / (wb - wa)
-    return np.where(m <= 0.0, np.inf, np.where(np.abs(r) < 1e-3, series, direct))
+    return np.where(abar >= 1.0, np.inf, np.where(np.abs(r) < 1e-3, series, direct))
 
 
-#: Gauss-Legendre nodes and weights on [0, 1] for the transmittance's integral over a piece
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
 _GL_X, _GL_W = 0.5 * (_GL_X + 1.0), 0.5 * _GL_W
 
@@ -177,22 +185,35 @@ def preintegral_ref(tf, s_f, s_b, length_over_u: float, depth: bool = False):
 
     (c1, a1), (c3, a3) = at(0.25), at(0.75)
     c_a, c_b = 1.5 * c1 - 0.5 * c3, 1.5 * c3 - 0.5 * c1
-    w_a = 1.0 - np.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0)
-    w_b = 1.0 - np.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+    # the ends' opacities themselves, not w = 1 - alpha (which rounds a fog's 1e-12 to 1e-4 relatively)
+    al_a = np.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0)
+    al_b = np.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
     lam = float(length_over_u)
     with np.errstate(invalid="ignore"):
-        dtau = np.where(width > 0.0, lam * width * _mean_neg_log(w_a, w_b), 0.0)
+        dtau = np.where(width > 0.0, lam * width * _mean_neg_log(al_a, al_b), 0.0)
     tau_b = np.cumsum(dtau, axis=1)
     tau_a = np.hstack([np.zeros((P, 1)), tau_b[:, :-1]])
-    # S: the mean of exp(-tau) over each piece, at the Gauss nodes g (w(u) linear in u)
+    # the depth from the piece's start to each Gauss node g (alpha(u) linear in u)
     g = _GL_X[None, None, :]
-    w_g = w_a[..., None] + g * (w_b - w_a)[..., None]
+    al_g = al_a[..., None] + g * (al_b - al_a)[..., None]
     with np.errstate(invalid="ignore"):
         inner = np.where(g * width[..., None] > 0.0,
-                         lam * (g * width[..., None]) * _mean_neg_log(w_a[..., None], w_g), 0.0)
-    S = np.sum(_GL_W * np.exp(-(tau_a[..., None] + inner)), axis=-1)
+                         lam * (g * width[..., None]) * _mean_neg_log(al_a[..., None], al_g), 0.0)
     ea, eb = np.exp(-tau_a), np.exp(-tau_b)
-    C = np.sum(ea[..., None] * c_a - eb[..., None] * c_b + (c_b - c_a) * S[..., None], axis=1)
+    # The piece adds e^-tau_a c_a - e^-tau_b c_b + (c_b - c_a) S = c_a (e^-tau_a - S) + c_b (S - e^-tau_b), S the
+    # mean of e^-tau over it. The two differences are formed from the depths within the piece:
+    # e^-tau_a - S = e^-tau_a mean(-expm1(-inner)) and S - e^-tau_b = e^-tau_b mean(expm1(dtau - inner)), so a
+    # fog-thin piece (e^-tau near 1) keeps its digits (the differences of numbers near 1 lost 1e-16 / tau
+    # relatively: 7e-5 at a depth of 1e-12, review103). Where the piece's depth is 1 or more, S - e^-tau_b does
+    # not cancel (e^-tau_b <= S / e) and is taken as it is (expm1(dtau - inner) would overflow where the
+    # piece is opaque).
+    with np.errstate(invalid="ignore", over="ignore"):
+        front = ea * np.sum(_GL_W * -np.expm1(-inner), axis=-1)
+        S = np.sum(_GL_W * np.exp(-(tau_a[..., None] + inner)), axis=-1)
+        thin = dtau < 1.0
+        back = np.where(thin, eb * np.sum(_GL_W * np.expm1(np.where(thin, dtau, 0.0)[..., None] - inner), axis=-1),
+                        S - eb)
+    C = np.sum(c_a * front[..., None] + c_b * back[..., None], axis=1)
     return C, (tau_b[:, -1] if depth else -np.expm1(-tau_b[:, -1]))
 
 
