@@ -387,3 +387,47 @@ def test_opacity_exactly_1_gives_finite_gradients(order):
     expected = np.array([[2.4, 2.4, 0.0], [4.0, 4.0, 0.0], [1.6, 1.6, 0.0]])  # (3 channels, 3 points)
     assert np.abs(g_c.reshape(3, 3) - expected).max() <= 1e-5
     assert np.all(g_a == 0.0)
+
+
+# -- the finding: a pre-integrated TF through an isolated opacity of exactly 1 ----------------------------------
+
+TENT = [[0.25, 0.3486, 0.2124, 0.8679, 0.0], [0.5, 0.2170, 0.7886, 0.8541, 1.0], [1.0, 0.9674, 0.1164, 0.1561, 0.001]]
+
+
+@pytest.mark.parametrize("lam", [3.9e-4, 1.0 / 64.0, 1.0 / 3.0])
+def test_a_tables_entries_through_an_opacity_1_point_are_finite(lam):
+    r"""The pre-integration table of a tent TF whose middle point has opacity exactly 1 (0 at 0.25, 1 at 0.5,
+    0.001 at 1), 32^2 entries over [0, 1], a step of ``lam`` opacity units, against the twin
+    (``preintegral_ref``; the depth through an isolated opacity-1 point is finite: :math:`-\ln w` with w linear
+    to 0 is integrable). Before, every entry whose values cross 0.5 came out opaque (alpha 1 against the
+    twin's 4e-4 at lam = 3.9e-4, 0.29 at 1/3; colour 0.85 off): the piece builder cut a sliver, an ulp wide,
+    between the uniform cut 14/64 and the break, both its quarter points read opacity 1 in float32, and the
+    mean of -ln(1 - alpha) over it was taken as infinite. Now the opacities within 8.2e-7 and the colours
+    within 6.4e-7 of the twin (measured 2.4e-9 / 2e-9 at lam = 3.9e-4, 6.4e-8 / 6.7e-8 at 1/64); bound 2e-6."""
+    from rcq.volume.preintegrate import build_table
+
+    n = 32
+    tf = LinearTF(np.array(TENT, np.float32).astype(np.float64))
+    table = np.array(build_table(tf, 0.0, 1.0, n, lam), np.float64).reshape(-1, 4)
+    v = np.arange(n) / (n - 1)
+    C, A = preintegral_ref(tf, np.repeat(v, n), np.tile(v, n), lam)
+    assert np.abs(table[:, 3] - A).max() <= 2e-6
+    assert np.abs(table[:, :3] - C).max() <= 2e-6
+
+
+@pytest.mark.parametrize("f, unit", [(64.0, 10.0), (3.0, 0.0)])
+def test_a_tent_tf_peaking_at_opacity_1_renders_preintegrated_as_its_twin(f, unit):
+    """A user renders a grid whose values cross 0.5 (0.25, 0.75, 1, 0 along the ray) through the tent TF,
+    pre-integrated. Before: at f = 64 with ``opacity_unit_distance`` 10 the opacity AOV was 0.971 where the twin
+    says 0.1635 (post-classification at f = 64, converged, 0.1630), the colour 3.7 to 7.4 times the twin's
+    (0.219, 0.758, 0.823 against 0.0590, 0.102, 0.120); at the default unit and f = 3 the colour 1.1 to 3.3 %
+    off. Now within 1e-6 relatively of the twin (measured 2.6e-7 and 4.0e-7)."""
+    data = np.tile(np.array([0.25, 0.75, 0.75, 0.25, 1.0, 0.25, 1.0, 0.0], np.float32)[:, None, None], (1, 2, 2))
+    scene = _scene(data, {"tf": "linear", "tf_points": _points(TENT), "order": "preintegrated",
+                          "samples_per_voxel": f, "termination": 0.0, "opacity_unit_distance": unit,
+                          "opacity_aov": True})
+    img = _image(scene)
+    C, T = _twin(scene)
+    ref = np.r_[C, 1.0 - T]
+    assert np.ptp(img, axis=0).max() == 0.0
+    assert np.all(np.abs(img[0] - ref) <= 1e-6 * ref)

@@ -88,6 +88,9 @@ def build_tables(tf, lo: float, hi: float, n: int, length_over_h: float, substep
 PIECE_DEPTH = 1.0
 #: The depth past which :func:`_build_table_linear` takes whole affine pieces (their colour is below e^-25)
 DEPTH_DONE = 25.0
+#: The mean of -ln w over w from 0 to 2^-24 (1 + 24 ln 2): the depth per unit of a piece that lies within
+#: float32's rounding of an isolated control point of opacity 1 (:func:`_build_table_linear`)
+SLIVER_MEAN = 1.0 + 24.0 * math.log(2.0)
 
 
 @dr.syntax
@@ -112,6 +115,14 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     a_max = np.maximum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
     with np.errstate(divide="ignore"):
         kappa = np.where(a_max >= 1.0, np.inf, -np.log1p(-a_max))
+    # the intervals opaque throughout (both bounding points' opacity 1; beyond the ends, the end point's): only
+    # there is a piece's depth infinite. Elsewhere a piece whose two quarter points both read opacity 1 lies
+    # within float32's rounding of an isolated control point of opacity 1 (a sliver between a uniform cut and
+    # the break, an ulp wide): its depth is its width times a finite mean (review103: the sliver's infinite
+    # depth made every entry whose values cross such a point opaque, 1 against the exact 4e-4 at a step of
+    # 3.9e-4 opacity units)
+    a_min = np.minimum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
+    OPQ = mi.Bool((a_min >= 1.0).tolist())
     lam = dr.opaque(mi.Float, length_over_h)
     # the widest sub-piece on each interval: PIECE_DEPTH / (lam kappa), at least 1/M (an opaque interval: 1/M)
     width_q = np.where(kappa > 0.0, PIECE_DEPTH / (float(length_over_h) * np.where(kappa > 0, kappa, 1.0)), 1.0)
@@ -141,6 +152,9 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
         a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
         width = u_next - u
         mean = _mean_neg_log1m(a_a, a_b)
+        # a sliver at an isolated opacity-1 point (see OPQ): at most the mean of -ln w over w from 0 to
+        # float32's 2^-24, 1 + 24 ln 2
+        mean = dr.select((mean == dr.inf) & ~dr.gather(mi.Bool, OPQ, q), SLIVER_MEAN, mean)
         dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
         w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
         C += T * (scale * (w_a * c_a + w_b * c_b))
