@@ -431,3 +431,26 @@ def test_a_tent_tf_peaking_at_opacity_1_renders_preintegrated_as_its_twin(f, uni
     ref = np.r_[C, 1.0 - T]
     assert np.ptp(img, axis=0).max() == 0.0
     assert np.all(np.abs(img[0] - ref) <= 1e-6 * ref)
+
+
+@pytest.mark.parametrize("tf, front", [
+    ([[0.0, 0.9, 0.05, 0.27, 0.99], [0.5, 0.87, 0.03, 0.18, 0.3], [1.0, 0.76, 0.22, 0.26, 1.0]], 1.0),
+    ([[0.0, 0.55, 0.51, 0.76, 1e-8], [0.25, 0.66, 0.29, 0.09, 1.0]], 0.63),
+], ids=["at the last point", "beyond it"])
+def test_a_constant_entry_of_opacity_1_stays_opaque(tf, front):
+    """The ray enters the grid at a value whose TF opacity is exactly 1 (the last control point's, at it or
+    beyond it), held for half a voxel (the clamped border): the first segment is opaque from its start, so
+    the image is the last point's colour and the opacity 1 (pre-integrated, f = 64, ``opacity_unit_distance``
+    10). The table's constant entries (front value = back value) are one piece of the TF's own opacity, not a
+    sliver of an interval: the fix's first version took an interval index for them and gave such entries a
+    finite depth (here colours off by up to 19 and 1.3; on review103's combined random cases 0.24 against 0.76,
+    an opacity of 0.69 against 1). Main before the fix passes this too. Measured: the colour to float32
+    rounding, the opacity exactly 1; bound 1e-6."""
+    data = np.tile(np.array([0.25, 0.5, 0.75, front], np.float32)[:, None, None], (1, 2, 2))
+    scene = _scene(data, {"tf": "linear", "tf_points": _points(tf), "order": "preintegrated",
+                          "samples_per_voxel": 64.0, "termination": 0.0, "opacity_unit_distance": 10.0,
+                          "opacity_aov": True})
+    img = _image(scene)
+    last = np.array([_f32(x) for x in tf[-1][1:4]])
+    assert np.abs(img[:, :3] - last).max() <= 1e-6
+    assert np.all(img[:, 3] == 1.0)

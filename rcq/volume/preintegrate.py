@@ -153,8 +153,9 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
         width = u_next - u
         mean = _mean_neg_log1m(a_a, a_b)
         # a sliver at an isolated opacity-1 point (see OPQ): at most the mean of -ln w over w from 0 to
-        # float32's 2^-24, 1 + 24 ln 2
-        mean = dr.select((mean == dr.inf) & ~dr.gather(mi.Bool, OPQ, q), SLIVER_MEAN, mean)
+        # float32's 2^-24, 1 + 24 ln 2. Not a constant entry (d = 0: one piece, whose opacity is the TF's at
+        # its value, and q no interval of its)
+        mean = dr.select((mean == dr.inf) & (d != 0.0) & ~dr.gather(mi.Bool, OPQ, q), SLIVER_MEAN, mean)
         dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
         w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
         C += T * (scale * (w_a * c_a + w_b * c_b))
