@@ -20,6 +20,7 @@ The rest held, and is kept here with its measured error against its bound (see e
 from __future__ import annotations
 
 import re
+import warnings
 from fractions import Fraction
 
 import drjit as dr
@@ -454,3 +455,52 @@ def test_a_constant_entry_of_opacity_1_stays_opaque(tf, front):
     last = np.array([_f32(x) for x in tf[-1][1:4]])
     assert np.abs(img[:, :3] - last).max() <= 1e-6
     assert np.all(img[:, 3] == 1.0)
+
+
+def test_combined_hard_cases_render_as_the_twin():
+    r"""300 combinations drawn with a fixed seed (7), each a user's scene: a grid of 1, 2, 3, 8 or 17 voxels
+    along the ray whose values are exactly 0, 1, 0.25, 0.5, 0.75 (ties with the TF's control points, which sit
+    at those values) or a random one; a linear TF of 2 to 4 points with opacities 0, 1e-12, 1e-8, 1e-3, 0.3 or
+    exactly 1; ``order`` post / pre (trilinear, Goss) / preintegrated, both compositings, f = 0.5, 1, 3, 64,
+    opacity correction on or off, termination 0, 0.5 or 0.999999 (front to back), skipping on or off,
+    ``opacity_unit_distance`` h, 1e-3 or 10, the opacity AOV front to back. Each image against the twin:
+    bound 2e-6 + 2e-5 |ref| per channel (measured: at most 0.47 of it). Before review103's table fix,
+    combination 266 (a tent through an isolated opacity of 1, pre-integrated, unit 10) was off by 0.65 in
+    opacity (0.818 against 0.172). Opacities of 1 - 2^-23 or 0.99 next to a point of opacity 1 are left out:
+    there float32 rounds the TF's opacity to 1 over a quarter of the interval (1 - 2^-23 (1 - t) is 1 in
+    float32 for 1 - t < 1/4), and a sample there is opaque at any step where the exact TF has a finite depth
+    (errors up to 23 % measured from a camera 500 box sizes away; the data's own rounding, 1e-7, moves the
+    twin by up to 30 % on such rays): an ill-conditioned input, not the kernel's error."""
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for it in range(300):
+        Z = int(rng.choice([1, 2, 3, 8, 17]))
+        vals = rng.choice([0.0, 1.0, 0.25, 0.5, 0.75, rng.uniform()], Z).astype(np.float32)
+        data = np.tile(vals[:, None, None], (1, 2, 2))
+        K = int(rng.integers(2, 5))
+        xs = np.sort(rng.choice([0.0, 0.25, 0.5, 0.75, 1.0], K, replace=False))
+        al = rng.choice([0.0, 1e-12, 1e-8, 1e-3, 0.3, 1.0], K)
+        pts = np.c_[xs, rng.uniform(0, 1, (K, 3)), al]
+        order = str(rng.choice(["post", "pre", "pre", "preintegrated"]))
+        interp = str(rng.choice(["trilinear", "goss"])) if order == "pre" else "trilinear"
+        comp = str(rng.choice(["front_to_back", "back_to_front"]))
+        f = float(rng.choice([0.5, 1, 3, 64]))
+        oc = bool(rng.integers(0, 2)) if order != "preintegrated" else True
+        term = float(rng.choice([0.0, 0.5, 0.999999])) if comp == "front_to_back" else 0.0
+        skip = bool(rng.integers(0, 2))
+        unit = float(rng.choice([0.0, 0.0, 1e-3, 10.0])) if oc else 0.0
+        scene = _scene(data, {"tf": "linear", "tf_points": _points(pts), "order": order, "interpolation": interp,
+                              "compositing": comp, "samples_per_voxel": f, "opacity_correction": oc,
+                              "termination": term, "empty_space_skipping": skip, "opacity_unit_distance": unit,
+                              "opacity_aov": comp == "front_to_back"})
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the drawn TFs' opacities flushed to 0 at some step, said once each
+            img = _image(scene)
+        C, T = _twin(scene)
+        ref = np.r_[C, [1.0 - T] if comp == "front_to_back" else []]
+        assert np.all(np.isfinite(img)) and np.ptp(img, axis=0).max() == 0.0, it
+        ratio = float((np.abs(img[0] - ref) / (2e-6 + 2e-5 * np.abs(ref))).max())
+        worst = max(worst, ratio)
+        assert ratio <= 1.0, (it, img[0], ref)
+    print(f"worst error / bound {worst:.3f}")
+
