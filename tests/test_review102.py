@@ -145,32 +145,8 @@ def test_single_scattering_sees_the_hollow_on_its_shadow_rays(outer):
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
 
 
-def test_a_cylinder_capped_by_disks_is_refused_saying_so():
-    """A user follows the refusal of Mitsuba's open ``cylinder`` ("bound the medium by a closed shape ...,
-    e.g. a cylinder with caps") and caps it with two ``disk`` shapes holding the same medium (the bottom
-    one with ``flip_normals``, so that both face out). volpath renders that closed union (32x32, its image
-    mean 0.912 with the medium seen in it, no pixel black; with the bottom disk facing in, 9 % of them are).
-    raycast checks each shape holding the medium alone, and refused the capped cylinder with the same
-    message, which advised what the user had just done. Now the message says that each shape must be closed
-    on its own and that disks as caps are refused too, and names the remedy (the caps in one mesh)."""
-    ref = _ref("ma")
-    d = _scene({"ma": _medium(),
-                "tube": {"type": "cylinder", "radius": 0.8, "p0": [0, 0, -0.8], "p1": [0, 0, 0.8], "bsdf": NULL,
-                         "interior": ref},
-                "top": {"type": "disk", "to_world": T().translate([0, 0, 0.8]).scale(0.8), "bsdf": NULL,
-                        "interior": ref},
-                "bottom": {"type": "disk", "to_world": T().translate([0, 0, -0.8]).scale(0.8), "flip_normals": True,
-                           "bsdf": NULL, "interior": ref}}, cam=(0, 3, 4))
-    vp, _ = _volpath(d, spp=64)
-    assert 0.5 < vp.mean() < 0.99, vp.mean()  # volpath renders it: the medium seen, nothing black
-    with pytest.raises(Exception) as info:
-        _raycast(d)
-    e = info.value
-    while e.__cause__ is not None:
-        e = e.__cause__
-    said = str(e)
-    assert type(e).__name__ == "SceneError" and "'tube'" in said and "is not closed" in said, said
-    assert "capped by disk shapes is refused too" in said and "in one mesh" in said, said
+# test_a_cylinder_capped_by_disks_is_refused_saying_so: since review111 such a capped cylinder renders as volpath
+# does (tests/test_review111.py); the caps that do not close it are refused there, naming the open rim.
 
 
 def test_a_hollow_placed_by_an_instance_is_refused_by_name():

@@ -524,12 +524,15 @@ def unnested_interiors(scene) -> list:
     ``medium = si.target_medium(ray.d)``: the interior entering, the exterior leaving), so a ray leaving
     ``shape`` is in its exterior (none, or another medium), not in ``outer``'s medium, until it meets another
     surface; raycast follows the same rule (:func:`media_pieces`): both lose ``outer``'s medium there."""
-    from rcq.volume.grid import inside_out
+    from rcq.volume.grid import capped_cylinders, inside_out
 
     # (an inside-out shape holding the medium of a shape around it is a hollow in it, review102: rays leaving it
     # by its normals, into the hollow, take its exterior as they should; not said)
     shapes = [sh for sh in scene.shapes() if sh.is_medium_transition() and sh.interior_medium() is not None]
     turned = {sh.ptr for sh in shapes if inside_out(scene, sh)}
+    # a cylinder's disk caps lie in its box (a turned one: inside it), but are its boundary, not nested in it
+    capped = capped_cylinders([sh for sh in shapes if sh.interior_medium().class_name() in
+                               ("HeterogeneousMedium", "HomogeneousMedium")], strict=False)
 
     def box(sh):
         b = sh.bbox()
@@ -537,7 +540,7 @@ def unnested_interiors(scene) -> list:
 
     out = []
     for sh in shapes:
-        if sh.ptr in turned:
+        if sh.ptr in turned or sh.ptr in capped:
             continue
         lo, hi = box(sh)
         c = 0.5 * (lo + hi)

@@ -551,11 +551,100 @@ def _mesh_edges(shape) -> tuple[int, int]:
     return int((counts == 1).sum()), int((np.bincount(which.ravel(), weights=forward) != 0).sum())
 
 
+def _matrix(shape) -> np.ndarray:
+    """The 4x4 ``to_world`` of an analytic shape (its whole local frame: a cylinder's p0, p1 and radius are
+    folded into it, a disk's ``flip_normals`` too), float64."""
+    return np.array(mi.traverse(shape)["to_world"].matrix, np.float64).reshape(4, 4)
+
+
+def _leaving(shape, o, p) -> bool:
+    """Whether the ray from the world point ``o`` towards ``p`` meets ``shape`` leaving it (d . n > 0: its
+    ``interior`` lies behind, ``SurfaceInteraction::target_medium``)."""
+    d = p - o
+    ray = mi.Ray3f(mi.Point3f(*(float(c) for c in o)), dr.normalize(mi.Vector3f(*(float(c) for c in d))))
+    si = shape.ray_intersect(ray)
+    return bool(si.is_valid()[0]) and bool((dr.dot(si.n, ray.d) > 0.0)[0])
+
+
+def _world(m, p) -> np.ndarray:
+    return m[:3, :3] @ np.asarray(p, np.float64) + m[:3, 3]
+
+
+def capped_cylinders(shapes, strict: bool = True) -> set:
+    """The ``ptr`` of every cylinder of ``shapes`` capped on both rims by a disk of ``shapes`` holding the same
+    media (interior and exterior), and of those disks: together closed, and volpath renders them as one closed
+    shape (its walk takes ``si.target_medium(ray.d)`` at each surface, and so do rcq's walks). A disk is a cap
+    where its unit circle, mapped into the cylinder's local frame (radius 1, z from 0 to 1), is that frame's
+    circle at z = 0 or 1 (its centre on the axis there, its two axes orthonormal in the xy plane; to 1e-4), and
+    its normal faces out of the cylinder (a ray from the cylinder's centre to the cap's leaves through it).
+    SceneError for a cylinder of ``shapes`` with a rim left open (naming it in world space), or with a cap or
+    its wall facing in (volpath's rays leaving through it would take it as entering and escape in the medium,
+    black: 9 % of the pixels of test_review111's tube with its bottom cap facing in); ``strict=False``: such a
+    cylinder is left out instead."""
+    disks = [s for s in shapes if s.class_name() == "Disk"]
+    closed = set()
+    for tube in (s for s in shapes if s.class_name() == "Cylinder"):
+        try:
+            closed |= {tube.ptr} | {c.ptr for c in _caps(tube, disks)}
+        except SceneError:
+            if strict:
+                raise
+    return closed
+
+
+def _caps(tube, disks) -> list:
+    """The two disks of ``disks`` that cap the cylinder ``tube`` (:func:`capped_cylinders`), or SceneError."""
+    m = _matrix(tube)
+    inv = np.linalg.inv(m)
+    media = (tube.interior_medium().ptr, getattr(tube.exterior_medium(), "ptr", None))
+    name = tube.id() or "Cylinder"
+    centre = _world(m, (0.0, 0.0, 0.5))
+    if not _leaving(tube, centre, _world(m, (1.0, 0.0, 0.5))):
+        raise SceneError(
+            f"the medium's shape {name!r} (Cylinder) faces inwards (flip_normals, or a to_world that mirrors): "
+            "volpath's rays leaving it take it as entering and escape in the medium, rendering black; "
+            "remove flip_normals from it (or the mirror from its to_world)")
+    caps = []
+    for z, end in ((0.0, "p0"), (1.0, "p1")):
+        found = None
+        for disk in disks:
+            if (disk.interior_medium().ptr, getattr(disk.exterior_medium(), "ptr", None)) != media:
+                continue
+            local = inv @ _matrix(disk)
+            axes = local[:3, :2]
+            if np.abs(local[:3, 3] - (0.0, 0.0, z)).max() < 1e-4 and np.abs(axes[2]).max() < 1e-4 \
+                    and np.abs(axes[:2].T @ axes[:2] - np.eye(2)).max() < 1e-4:
+                found = disk
+                break
+        rim = ", ".join(f"{round(float(c), 6) + 0.0:g}" for c in _world(m, (0.0, 0.0, z)))
+        if found is None:
+            raise SceneError(
+                f"the medium's shape {name!r} (Cylinder) is not closed (Mitsuba's cylinder has no caps: its "
+                f"rim at {end} ({rim}) has no disk holding the same medium on it, of its radius and placement): "
+                "volpath's rays that leave its inside through the opening carry the medium away and render "
+                "black; cap each rim with a 'disk' whose to_world maps its unit circle onto the rim (e.g. "
+                "translate to the rim's centre, then scale by the radius, the frame turned as the cylinder's), "
+                "with the cylinder's interior and exterior and facing out (flip_normals on the p0 end), or "
+                "bound the medium by one closed mesh")
+        if not _leaving(found, centre, _world(m, (0.0, 0.0, z))):
+            raise SceneError(
+                f"the cap {found.id() or 'Disk'!r} of the medium's shape {name!r} faces into the cylinder (its "
+                "normal points inwards): volpath's rays leaving through it take it as entering and escape in "
+                "the medium, rendering black; turn it out (flip_normals=true on the disk at p0, none at p1, "
+                "for a disk whose to_world does not mirror)")
+        caps.append(found)
+    return caps
+
+
 def _check_closed(shapes) -> None:
-    """Every medium's shape is closed. volpath's ray that enters an open shape and leaves its inside through
+    """Every medium's shape is closed, on its own or as a cylinder with two disk caps
+    (:func:`capped_cylinders`). volpath's ray that enters an open shape and leaves its inside through
     the opening keeps the medium (no surface says it left) and escapes in it, which renders black; rcq
     marched on to the medium's box instead, another image."""
+    capped = capped_cylinders(shapes)
     for shape in shapes:
+        if shape.ptr in capped:
+            continue
         name = shape.class_name()
         why = _OPEN_SHAPES.get(name)
         if why is None and shape.is_mesh():
@@ -576,8 +665,8 @@ def _check_closed(shapes) -> None:
                 f"the medium's shape {shape.id() or name!r} ({name}) is not closed ({why}): volpath's rays "
                 "that leave its inside through the opening carry the medium away and render black; bound the "
                 "medium by a closed shape (a cube, a sphere, a closed obj/ply mesh, e.g. a cylinder with caps in "
-                "one mesh; each shape holding the medium must be closed on its own: a cylinder capped by disk "
-                "shapes is refused too)")
+                "one mesh, or a cylinder capped by two disks of its radius on its rims, holding the same medium; "
+                "other open shapes must each be closed on their own)")
 
 
 def _check_instanced_media(scene, shapes) -> None:

@@ -1,0 +1,142 @@
+r"""A user's review: a medium bounded by several open shapes that close together (Mitsuba's ``cylinder`` capped by
+two ``disk`` shapes), rendered with ``raycast`` and checked against Mitsuba's ``volpath``. Each test's docstring
+says what the user did, what happened before and what happens now.
+
+The statistical test is test_review102's: volpath rendered twice with independent seeds (``a``, ``b``); the
+standard error of the image mean of ``(a + b) / 2`` is ``sqrt(mean((a - b)^2) / (4 n_pixels))``; raycast agrees
+where its image mean lies within 5 standard errors plus 0.001 of volpath's (0.001: raycast's midpoint-rule
+error at 8 samples per voxel)."""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+T = mi.ScalarTransform4f
+UNIT_BOX = T().translate([-1, -1, -1]).scale(2)  # the gridvolume's unit cube onto [-1, 1]^3
+NULL = {"type": "null"}
+
+
+def _ref(name):
+    return {"type": "ref", "id": name}
+
+
+def _medium():
+    n = 12
+    z, y, x = np.mgrid[0:n, 0:n, 0:n] / (n - 1)
+    blob = np.exp(-((x - .5) ** 2 + (y - .5) ** 2 + (z - .5) ** 2) / 0.08).astype(np.float32)
+    return {"type": "heterogeneous", "albedo": 0.0, "scale": 3.0,
+            "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(blob[..., None]), "to_world": UNIT_BOX}}
+
+
+def _scene(shapes, res=32, cam=(0, 3, 4)):
+    """A perspective camera at ``cam`` looking at the origin, a constant sky of 1, ``shapes``."""
+    sensor = {"type": "perspective", "fov": 40,
+              "to_world": T().look_at(origin=list(cam), target=[0, 0, 0], up=[0, 1, 0]),
+              "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}}
+    d = {"type": "scene", "sensor": sensor, "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}}
+    d.update(shapes)
+    return d
+
+
+def _render(d, integrator, spp, seed=1):
+    return np.array(mi.render(mi.load_dict(dict(d, integrator=integrator)), spp=spp, seed=seed))[..., 0]
+
+
+def _volpath(d, spp=128):
+    a = _render(d, {"type": "volpath"}, spp, seed=11)
+    b = _render(d, {"type": "volpath"}, spp, seed=12)
+    return 0.5 * (a + b), float(np.sqrt(np.mean((a - b) ** 2) / (4 * a.size)))
+
+
+def _raycast(d):
+    return _render(d, {"type": "raycast", "samples_per_voxel": 8}, spp=4)
+
+
+def _refusal(d):
+    with pytest.raises(Exception) as info:
+        _raycast(d)
+    e = info.value
+    while e.__cause__ is not None:
+        e = e.__cause__
+    assert type(e).__name__ == "SceneError", repr(e)
+    return str(e)
+
+
+def _capped(top=None, bottom=None, tube=None, axis=None):
+    """The medium 'ma' in a cylinder of radius 0.8 from z = -0.8 to 0.8 (``axis``: a rotation of the whole,
+    ``(axis, degrees)``) and its two caps, the bottom one turned out by ``flip_normals``; ``top``, ``bottom``,
+    ``tube``: changes to each shape's dict (None for a key: leave it out)."""
+    ref = _ref("ma")
+    turn = T().rotate(*axis) if axis else T()
+    shapes = {"tube": {"type": "cylinder", "radius": 0.8, "p0": [0, 0, -0.8], "p1": [0, 0, 0.8],
+                       "to_world": turn, "bsdf": NULL, "interior": ref},
+              "top": {"type": "disk", "to_world": turn @ T().translate([0, 0, 0.8]).scale(0.8), "bsdf": NULL,
+                      "interior": ref},
+              "bottom": {"type": "disk", "to_world": turn @ T().translate([0, 0, -0.8]).scale(0.8),
+                         "flip_normals": True, "bsdf": NULL, "interior": ref}}
+    for name, change in (("top", top), ("bottom", bottom), ("tube", tube)):
+        if change is None:
+            continue
+        if change == "remove":
+            del shapes[name]
+            continue
+        shapes[name].update(change)
+    return _scene({"ma": _medium(), **shapes})
+
+
+@pytest.mark.parametrize("turned", [False, True])
+def test_a_cylinder_capped_by_two_disks_renders_as_volpath_does(turned, recwarn):
+    """A user bounds a medium by Mitsuba's ``cylinder`` (which has no caps) and two ``disk`` shapes of the same
+    radius on its rims, each holding the medium (the bottom disk with ``flip_normals``, so that both face out;
+    ``turned``: the whole rotated 30 degrees about x). volpath's rays take each surface's target medium, and
+    this closed union renders (32x32, 2 x 128 spp: 0.9107, standard error 0.0004, no pixel black). raycast
+    checked each shape alone and refused it ("is not closed ... a cylinder capped by disk shapes is refused
+    too"), though its walks follow the same rule at every such surface. Now the caps are matched to the
+    cylinder's rims (the disks' unit circles mapped onto the cylinder's, facing out) and it renders as volpath
+    does: 0.9114 against 0.9107 upright, 0.9105 against 0.9099 turned (standard errors 0.0004), and without the
+    nesting warning (the turned bottom cap's box lies in the cylinder's, and was said to be "inside shape
+    'tube' ... names no exterior"; it is the cylinder's boundary)."""
+    d = _capped(axis=([1, 0, 0], 30) if turned else None)
+    vp, se = _volpath(d)
+    assert 0.5 < vp.mean() < 0.99 and (vp < 0.01).sum() == 0, (vp.mean(), (vp < 0.01).sum())  # seen, none black
+    rc = _raycast(d)
+    said = [str(w.message) for w in recwarn if "lies inside shape" in str(w.message)]
+    assert not said, said
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+
+
+@pytest.mark.parametrize("how, said", [
+    ("the bottom disk left out", "its rim at p0 (0, 0, -0.8) has no disk"),
+    ("the top disk smaller (radius 0.7)", "its rim at p1 (0, 0, 0.8) has no disk"),
+    ("the top disk moved up by 0.1", "its rim at p1 (0, 0, 0.8) has no disk"),
+    ("the bottom disk facing in", "the cap 'bottom' of the medium's shape 'tube' faces into the cylinder"),
+    ("the top disk holding no medium", "its rim at p1 (0, 0, 0.8) has no disk"),
+])
+def test_a_cylinder_whose_caps_do_not_close_it_stays_refused_saying_why(how, said):
+    """The same capped cylinder with a cap that does not close it: left out, smaller than the rim, off the rim,
+    facing into the cylinder (volpath: rays leaving through it take it as entering and escape in the medium, 9
+    % of the pixels black), or holding no medium (a plain null-BSDF disk: volpath's rays cross it without
+    changing medium). Refused before with one message for every case, which advised the disks; now refused,
+    naming the cylinder's rim that is open (its centre, p0 or p1 in world space) or the cap that faces in."""
+    change = {"the bottom disk left out": dict(bottom="remove"),
+              "the top disk smaller (radius 0.7)": dict(top={"to_world": T().translate([0, 0, 0.8]).scale(0.7)}),
+              "the top disk moved up by 0.1": dict(top={"to_world": T().translate([0, 0, 0.9]).scale(0.8)}),
+              "the bottom disk facing in": dict(bottom={"flip_normals": False}),
+              "the top disk holding no medium": dict(top={"interior": None})}[how]
+    top = change.get("top")
+    if top and "interior" in top:
+        d = _capped(top="remove")
+        d["top"] = {"type": "disk", "to_world": T().translate([0, 0, 0.8]).scale(0.8), "bsdf": NULL}
+    else:
+        d = _capped(**change)
+    msg = _refusal(d)
+    assert said in msg and "'tube'" in msg, msg
+
+
+def test_a_lone_disk_or_rectangle_is_still_refused_as_open():
+    """A disk holding the medium on its own (no cylinder) bounds no inside: refused as before, naming it."""
+    d = _scene({"ma": _medium(), "lid": {"type": "disk", "bsdf": NULL, "interior": _ref("ma")}})
+    msg = _refusal(d)
+    assert "'lid'" in msg and "is not closed" in msg, msg
