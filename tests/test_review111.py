@@ -140,3 +140,26 @@ def test_a_lone_disk_or_rectangle_is_still_refused_as_open():
     d = _scene({"ma": _medium(), "lid": {"type": "disk", "bsdf": NULL, "interior": _ref("ma")}})
     msg = _refusal(d)
     assert "'lid'" in msg and "is not closed" in msg, msg
+
+
+@pytest.mark.parametrize("what", ["single scattering under a sun", "a homogeneous medium"])
+def test_the_capped_cylinder_scatters_and_holds_a_homogeneous_medium_as_volpath(what):
+    """The capped cylinder of the first test, turned, with a scattering medium (albedo 0.8) lit by a sun whose
+    shadow rays cross the caps (volpath ``max_depth=2``: single scattering; raycast's shadow walk follows the
+    caps' target media too): 0.9665 against volpath's 0.9663 (standard error 0.0002); or, upright, holding a
+    homogeneous medium (sigma_t 0.8; rcq's one voxel over the three shapes' box): 0.8762 against 0.8762. Both
+    refused before."""
+    if what == "a homogeneous medium":
+        d = _capped()
+        d["ma"] = {"type": "homogeneous", "sigma_t": 0.8, "albedo": 0.0}
+        depth = -1
+    else:
+        d = _capped(axis=([1, 0, 0], 30))
+        d["ma"]["albedo"] = 0.8
+        d["sun"] = {"type": "directional", "direction": [0.0, -1, -0.3], "irradiance": 3.0}
+        depth = 2
+    a = _render(d, {"type": "volpath", "max_depth": depth}, 256, seed=11)
+    b = _render(d, {"type": "volpath", "max_depth": depth}, 256, seed=12)
+    vp, se = 0.5 * (a + b), float(np.sqrt(np.mean((a - b) ** 2) / (4 * a.size)))
+    rc = _raycast(d)
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
