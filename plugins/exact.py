@@ -114,7 +114,7 @@ class ExactAbsorptionIntegrator(mi.SamplingIntegrator):
             check_unseen_media(scene, grids)
             if id(scene) != self._scene:
                 self._scene = id(scene)
-                warn_undrawn_shapes(scene, "rcq_exact")
+                warn_undrawn_shapes(scene, "rcq_exact", scattering=any(g.albedo_max > 0 for g in grids))
                 self._warn_scattering(grids)
             for g in grids:
                 if g.wrap != "clamp" or g.filter != "trilinear":

@@ -681,7 +681,8 @@ class VolumeRenderer:
             for g in grids:
                 self._warn_about(scene, g)
             if previous is None:  # a scene new to this renderer (not new data in the same one)
-                warn_undrawn_shapes(scene, "raycast", stacklevel=4)
+                warn_undrawn_shapes(scene, "raycast", stacklevel=4,
+                                    scattering=any(g.albedo_max > 0 for g in grids))
                 for sh, m in unenclosed_exteriors(scene, [g.medium for g in grids if g.medium is not None]):
                     warnings.warn("raycast: " + unenclosed_exterior_message(sh, m), stacklevel=4)
                 for sh, outer in unnested_interiors(scene):  # a sphere of smoke in a cube of fog, no exterior

@@ -163,3 +163,69 @@ def test_the_capped_cylinder_scatters_and_holds_a_homogeneous_medium_as_volpath(
     vp, se = 0.5 * (a + b), float(np.sqrt(np.mean((a - b) ** 2) / (4 * a.size)))
     rc = _raycast(d)
     assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+
+
+def _in_glass(bsdf, albedo=0.0, sun=False):
+    """The medium 'ma' in the grid-box cube, inside a sphere of radius 2 with ``bsdf`` (no medium of its own),
+    seen from (0, 0, 5); ``sun``: a directional light whose shadow rays from the medium cross the sphere."""
+    d = _scene({"ma": dict(_medium(), albedo=albedo), "cube": {"type": "cube", "bsdf": NULL, "interior": _ref("ma")},
+                "glass": {"type": "sphere", "radius": 2.0, "bsdf": bsdf}}, cam=(0, 0, 5))
+    if sun:
+        d["sun"] = {"type": "directional", "direction": [0.0, -1, -0.3], "irradiance": 3.0}
+    return d
+
+
+def _undrawn_warnings(recwarn):
+    return [str(w.message) for w in recwarn if "not drawn" in str(w.message)]
+
+
+@pytest.mark.parametrize("bsdf", [{"type": "dielectric", "int_ior": 1.33, "ext_ior": 1.33},
+                                  {"type": "dielectric", "int_ior": "water", "ext_ior": "water"},
+                                  {"type": "thindielectric", "int_ior": 1.5, "ext_ior": 1.5}])
+def test_an_index_matched_dielectric_around_an_absorbing_medium_is_not_warned_of(bsdf, recwarn):
+    """A user puts an absorbing medium (albedo 0) inside a glass sphere whose interior and exterior indices are
+    equal (index-matched: a tank of water in water, ``int_ior = ext_ior``). Mitsuba's ``dielectric`` then has eta
+    = 1 (``src/bsdfs/dielectric.cpp``: ``m_eta = int_ior / ext_ior``, only negative indices refused): Fresnel
+    reflectance 0, every sample transmitted straight on with weight 1; ``thindielectric`` likewise (and it is a
+    null lobe). volpath renders the sphere invisible: 0.8954 with it against 0.8955 without (32x32, 256 spp).
+    raycast warned "1 other shape 'glass' (Sphere) is not drawn ... (volpath draws it)", which it does not. Now
+    no warning, and raycast agrees with volpath."""
+    d = _in_glass(bsdf)
+    rc = _raycast(d)
+    said = _undrawn_warnings(recwarn)
+    assert not said, said
+    vp, se = _volpath(d)
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+
+
+def test_an_index_matched_dielectric_around_a_sunlit_medium_is_still_warned_of():
+    """The same index-matched ``dielectric`` sphere around a scattering medium (albedo 0.8) lit by a sun: the
+    camera's rays cross it unchanged, but volpath's shadow rays stop at it (a ``dielectric`` has no null lobe,
+    so ``eval_null_transmission`` is 0 and the sun, a delta light, is reached by next-event estimation only):
+    volpath renders the medium unlit, 0.8954 (max_depth 3) against 0.9783 without the sphere. The warning that
+    volpath draws it stays there; a ``thindielectric`` of eta 1 (its transmission a null lobe of weight 1,
+    ``src/bsdfs/thindielectric.cpp``) passes the shadow rays too (volpath max_depth 2: 0.9617 with it and
+    without), is not warned of and renders as volpath does (raycast 0.9622); a glass of index 1.5 in air is
+    warned of, as before."""
+    said = _warned(_in_glass({"type": "dielectric", "int_ior": 1.33, "ext_ior": 1.33}, albedo=0.8, sun=True))
+    assert said and "'glass'" in said[0], said
+    thin = _in_glass({"type": "thindielectric", "int_ior": 1.33, "ext_ior": 1.33}, albedo=0.8, sun=True)
+    said = _warned(thin)
+    assert not said, said
+    a = _render(thin, {"type": "volpath", "max_depth": 2}, 256, seed=11)  # single scattering, as raycast
+    b = _render(thin, {"type": "volpath", "max_depth": 2}, 256, seed=12)
+    se = float(np.sqrt(np.mean((a - b) ** 2) / (4 * a.size)))
+    rc = _raycast(thin)
+    assert abs(rc.mean() - 0.5 * (a + b).mean()) < 5 * se + 0.001, (rc.mean(), 0.5 * (a + b).mean(), se)
+    said = _warned(_in_glass({"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0}))
+    assert said and "'glass'" in said[0], said
+
+
+def _warned(d):
+    """The "not drawn" warnings of raycast's render of ``d``, each counted (the same text twice included)."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("always")
+        _raycast(d)
+    return [str(w.message) for w in got if "not drawn" in str(w.message)]

@@ -915,7 +915,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     albedo = max(g.albedo_max for g in grids)  # any volume that scatters: volpath at max_depth 2
     scattering = albedo > 0
     # surfaces raycast does not draw (a floor, a mesh): volpath draws them, in the pixels whose rays meet them
-    undrawn_all = undrawn_shapes(scene)
+    undrawn_all = undrawn_shapes(scene, scattering)  # an index-matched dielectric counts only where it scatters
     if undrawn_all and scattering and undrawn_shadows(scene, grids):
         raise OptionError(
             f"compare: the scene has {len(undrawn_all)} shape(s) that are no medium's boundary "

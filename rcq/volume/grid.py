@@ -277,36 +277,59 @@ def check_unseen_media(scene, grids) -> None:
                 "or an exterior may name); put it inside a shape or remove the reference")
 
 
+def index_matched(sh) -> str | None:
+    """``sh``'s BSDF class where it is a ``dielectric`` or ``thindielectric`` whose indices are equal (eta = 1,
+    ``int_ior = ext_ior``) with no ``specular_transmittance``, else None. Mitsuba 3.9.1 allows eta = 1 for both
+    (``src/bsdfs/dielectric.cpp`` refuses negative indices only); its Fresnel reflectance is then 0 at every
+    angle and every sample goes straight on with weight 1 (``refract`` with eta 1 is ``-wi``; the radiance scale
+    1 / eta^2 is 1): camera rays cross it unchanged. A ``dielectric`` has no null lobe, so volpath's shadow rays
+    stop at it (``eval_null_transmission`` 0); a ``thindielectric``'s transmission is a null lobe, of weight
+    ``1 - r`` = 1 there, which shadow rays cross too."""
+    bsdf = sh.bsdf()
+    if bsdf is None or bsdf.class_name() not in ("SmoothDielectric", "ThinDielectric"):
+        return None
+    params = mi.traverse(bsdf)
+    if any(k.startswith("specular_transmittance") for k in params.keys()) or "eta" not in params:
+        return None
+    eta = np.array(params["eta"], np.float64).ravel()
+    return bsdf.class_name() if eta.size == 1 and eta[0] == 1.0 else None
+
+
 def invisible_shape(sh) -> bool:
-    """Whether ``sh`` is no medium's boundary and invisible to volpath as well: a ``null`` BSDF and no area
-    emitter. volpath passes through it (its null BSDF's sample; shadow rays take its null transmission, 1) and
-    keeps the medium it is in; rcq walks through it too."""
+    """Whether ``sh`` is no medium's boundary and invisible to volpath as well: a ``null`` BSDF (or a
+    ``thindielectric`` of eta 1, :func:`index_matched`) and no area emitter. volpath passes through it (its
+    null BSDF's sample; shadow rays take its null transmission, 1) and keeps the medium it is in; rcq walks
+    through it too."""
     if sh.is_medium_transition() or sh.emitter() is not None:
         return False
     bsdf = sh.bsdf()
-    return bsdf is not None and bsdf.class_name() in ("Null", "NullBSDF")
+    return bsdf is not None and (bsdf.class_name() in ("Null", "NullBSDF") or index_matched(sh) == "ThinDielectric")
 
 
-def undrawn_shapes(scene) -> list[str]:
+def undrawn_shapes(scene, scattering: bool = True) -> list[str]:
     """The scene's shapes that rcq's integrators do not draw (volpath does): those that are no medium's
     boundary (a floor, a mesh, an area light's emitting shape), as ``'id' (class, an area light)``. A
     null-BSDF shape of no medium (:func:`invisible_shape`) is drawn by neither: not counted (review73: a
     null-BSDF sphere in front of a medium was said "not drawn (volpath draws it)", and compare left its pixels
-    out)."""
+    out). ``scattering=False`` (no medium scatters light): an index-matched ``dielectric`` (:func:`index_matched`)
+    is not counted either: it changes no camera ray, and stops only volpath's shadow rays (review111: 0.8954
+    with it, 0.8955 without, an absorbing medium inside; lit by a sun and scattering, 0.8954 against 0.9783)."""
     out = []
     for sh in scene.shapes():
         if sh.is_medium_transition() or invisible_shape(sh):
+            continue
+        if not scattering and sh.emitter() is None and index_matched(sh):
             continue
         light = ", an area light" if sh.emitter() is not None else ""
         out.append(f"{sh.id() or '(no id)'!r} ({sh.class_name()}{light})")
     return sorted(out)
 
 
-def warn_undrawn_shapes(scene, integrator: str, stacklevel: int = 3) -> None:
+def warn_undrawn_shapes(scene, integrator: str, stacklevel: int = 3, scattering: bool = True) -> None:
     """One UserWarning naming the shapes :func:`undrawn_shapes` finds, if any."""
     import warnings
 
-    names = undrawn_shapes(scene)
+    names = undrawn_shapes(scene, scattering)
     if names:
         shown = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
         many = len(names) > 1
