@@ -229,3 +229,40 @@ def _warned(d):
         warnings.simplefilter("always")
         _raycast(d)
     return [str(w.message) for w in got if "not drawn" in str(w.message)]
+
+
+@pytest.mark.parametrize("case, chord", [("the cube alone", 2.0), ("a hollow sphere in it (exterior)", 1.0),
+                                         ("a hollow sphere in it (flip_normals)", 1.0),
+                                         ("the capped cylinder instead", 1.6)])
+def test_the_null_collision_estimate_leaves_hollows_and_follows_the_caps(case, chord):
+    """volpath's expected null collisions on the centre ray (``rcq.analysis.collisions``, which review107 made
+    follow the medium's pieces): a grid that is 0 but in one corner voxel (majorant 0.01, the scale), so that
+    along the centre ray, far from that corner, sigma_t = 0, T = 1 and N_null = majorant x the length in the
+    medium: 0.02 through the cube [-1, 1]^3, 0.01 where a hollow sphere of radius 0.5 (written with
+    ``exterior``, or by inward normals) takes out its diameter (volpath samples no medium there), 0.016 along
+    the axis of the capped cylinder (z from -0.8 to 0.8). The hollows were feared ignored (over-counted at
+    0.02): measured 0.0100 on main already (the walk of review102 follows them); kept here as a guard. The
+    capped cylinder was refused; now 0.0160."""
+    from rcq.analysis.collisions import expected_null_collisions
+    from rcq.volume.grid import find_grids
+
+    data = np.zeros((12, 12, 12, 1), np.float32)
+    data[0, 0, 0, 0] = 1.0
+    med = {"type": "heterogeneous", "albedo": 0.0, "scale": 0.01,
+           "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data), "to_world": UNIT_BOX}}
+    cube = {"cube": {"type": "cube", "bsdf": NULL, "interior": _ref("ma")}}
+    hollow = {"type": "sphere", "radius": 0.5, "bsdf": NULL}
+    shapes = {"the cube alone": cube,
+              "a hollow sphere in it (exterior)": dict(cube, hole=dict(hollow, exterior=_ref("ma"))),
+              "a hollow sphere in it (flip_normals)": dict(cube, hole=dict(hollow, flip_normals=True,
+                                                                           interior=_ref("ma")))}
+    if case == "the capped cylinder instead":
+        d = _capped()
+        d["ma"] = med
+        d["sensor"]["to_world"] = T().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
+    else:
+        d = _scene({"ma": med, **shapes[case]}, cam=(0, 0, 5))
+    d["sensor"]["film"].update(width=1, height=1)
+    scene = mi.load_dict(dict(d, integrator={"type": "volpath"}))
+    n = expected_null_collisions(scene, find_grids(scene))
+    assert n.shape == (1, 1) and abs(n[0, 0] - 0.01 * chord) < 2e-5, (n, 0.01 * chord)
