@@ -85,7 +85,15 @@ from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier, voxel_values
-from rcq.volume.grid import Grid, HeldArray, check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
+from rcq.volume.grid import (
+    Grid,
+    HeldArray,
+    check_unseen_media,
+    find_grids,
+    shape_bbox,
+    volume_shapes,
+    warn_undrawn_shapes,
+)
 from rcq.volume.lookup import PAD, DataLookup, fold_padding
 from rcq.volume.preintegrate import make_table
 
@@ -1445,7 +1453,7 @@ class VolumeRenderer:
             in B, as its sensor says; a camera in a hollow of A (a sphere whose exterior alone is A) whose
             sensor names none is in none (review102: both were warned of as in A's cube, seeing none of A)."""
             def box(x):
-                return np.array(x.bbox().min, np.float64), np.array(x.bbox().max, np.float64)
+                return np.array(shape_bbox(x).min, np.float64), np.array(shape_bbox(x).max, np.float64)
 
             lo, hi = box(sh)
             return any(np.all(box(o)[0] >= lo) and np.all(box(o)[1] <= hi) and point_inside_shape(scene, o, q)

@@ -266,3 +266,57 @@ def test_the_null_collision_estimate_leaves_hollows_and_follows_the_caps(case, c
     scene = mi.load_dict(dict(d, integrator={"type": "volpath"}))
     n = expected_null_collisions(scene, find_grids(scene))
     assert n.shape == (1, 1) and abs(n[0, 0] - 0.01 * chord) < 2e-5, (n, 0.01 * chord)
+
+
+def _box_of_rectangles(leave_out=()):
+    """Six ``rectangle`` shapes holding 'ma', the faces of the cube [-0.8, 0.8]^3, each facing out (a rectangle
+    faces +z in its frame: turned there by its to_world's rotation)."""
+    turns = {"front": T(), "back": T().rotate([0, 1, 0], 180), "right": T().rotate([0, 1, 0], 90),
+             "left": T().rotate([0, 1, 0], -90), "top": T().rotate([1, 0, 0], -90),
+             "bottom": T().rotate([1, 0, 0], 90)}
+    return {f"side_{k}": {"type": "rectangle", "to_world": r @ T().translate([0, 0, 0.8]).scale(0.8), "bsdf": NULL,
+                          "interior": _ref("ma")} for k, r in turns.items() if k not in leave_out}
+
+
+def _hemispheres(tmp_path, keep=("upper", "lower")):
+    """An icosphere of radius 0.9 (320 faces, wound counter-clockwise seen from outside) cut at z = 0 into two
+    obj meshes along its edges (each face to the half its centroid lies in), each holding 'ma'."""
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from test_review102 import _icosphere, _obj
+
+    v, f = _icosphere()
+    upper = v[f].mean(axis=1)[:, 2] > 0
+    return {f"half_{k}": {"type": "obj", "bsdf": NULL, "interior": _ref("ma"),
+                          "filename": _obj(tmp_path / f"{k}.obj", v, f[upper if k == "upper" else ~upper])}
+            for k in keep}
+
+
+@pytest.mark.parametrize("how", ["six rectangles", "two hemisphere meshes", "six rectangles, homogeneous"])
+def test_open_meshes_and_rectangles_that_close_together_render_as_volpath_does(how, tmp_path):
+    """A user bounds the medium by open pieces that together close: the six faces of a box as ``rectangle``
+    shapes, or a sphere mesh exported as two halves, each holding the medium. Mitsuba 3.9.1 merges shapes of
+    the same BSDF and media into one mesh when it loads the scene (a "merge" shape of class Mesh, id ''), so
+    the pieces reach raycast as one closed mesh, and volpath renders the union. With a heterogeneous medium
+    raycast agreed already (0.9100 against 0.9094 for the box); with a homogeneous one (sigma_t 0.8) it rendered
+    1.0, the medium gone, against volpath's 0.8501, silently: the merged mesh's ``bbox()`` is invalid, and rcq
+    bounds a homogeneous medium by its shapes' box (NaN bounds, with NumPy's "invalid value" warnings). Now the
+    box of an invalid-bbox mesh is its vertices' box: 0.8504 against 0.8501 (standard error 0.0006)."""
+    shapes = _box_of_rectangles() if how.startswith("six") else _hemispheres(tmp_path)
+    medium = {"type": "homogeneous", "sigma_t": 0.8, "albedo": 0.0} if how.endswith("homogeneous") else _medium()
+    d = _scene({"ma": medium, **shapes}, cam=(1, 3, 4))
+    vp, se = _volpath(d)
+    assert 0.5 < vp.mean() < 0.99 and (vp < 0.01).sum() == 0, (vp.mean(), (vp < 0.01).sum())  # seen, none black
+    rc = _raycast(d)
+    assert abs(rc.mean() - vp.mean()) < 5 * se + 0.001, (rc.mean(), vp.mean(), se)
+
+
+@pytest.mark.parametrize("how", ["five rectangles", "one hemisphere mesh"])
+def test_open_pieces_that_leave_a_hole_stay_refused(how, tmp_path):
+    """The same pieces with a hole (a box face left out, one hemisphere alone): Mitsuba's merged mesh is open,
+    and refused as such, the count of its open edges named (a guard: so on main as well)."""
+    shapes = _box_of_rectangles(leave_out=("top",)) if how == "five rectangles" else \
+        _hemispheres(tmp_path, keep=("upper",))
+    msg = _refusal(_scene({"ma": _medium(), **shapes}))
+    assert "is not closed" in msg and "edges lie in one face only" in msg, msg

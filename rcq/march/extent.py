@@ -43,6 +43,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.march.intervals import local_ray
+from rcq.volume.grid import shape_bbox
 
 
 def shape_is_grid_box(shape, to_world: np.ndarray, rtol: float = 1e-5) -> bool:
@@ -131,8 +132,8 @@ def medium_box(medium, shapes, ray):
     if not medium.is_homogeneous() or not shapes:
         _, t_in, t_out = medium.intersect_aabb(ray)
         return t_in, t_out
-    lo = np.min([np.array(sh.bbox().min, np.float64) for sh in shapes], axis=0)
-    hi = np.max([np.array(sh.bbox().max, np.float64) for sh in shapes], axis=0)
+    lo = np.min([np.array(shape_bbox(sh).min, np.float64) for sh in shapes], axis=0)
+    hi = np.max([np.array(shape_bbox(sh).max, np.float64) for sh in shapes], axis=0)
     to_local = np.eye(4)
     to_local[:3, :3] = np.diag(1.0 / np.maximum(hi - lo, 1e-30))
     to_local[:3, 3] = -lo * np.diag(to_local)[:3]
@@ -337,7 +338,7 @@ def point_inside_shape(scene, shape, p, box_to_local: np.ndarray | None = None) 
     if box_to_local is not None:
         a = box_to_local[:3, :3] @ p + box_to_local[:3, 3]
         return bool(np.all((a > 0.0) & (a < 1.0)))
-    lo, hi = np.array(shape.bbox().min, np.float64), np.array(shape.bbox().max, np.float64)
+    lo, hi = np.array(shape_bbox(shape).min, np.float64), np.array(shape_bbox(shape).max, np.float64)
     if np.any(p <= lo) or np.any(p >= hi):
         return False
     ptr = mi.ShapePtr(shape)
@@ -448,7 +449,7 @@ def clip_in_medium(scene, sensor) -> dict | None:
     cut = ~before_maxt & ahead & (s <= t_first)  # a surface beyond maxt, none before: the far clip's doing
     if not cut.any() or not medium.has_spectral_extinction():
         return None  # (without has_spectral_extinction volpath's ray escapes at maxt and sees the sky, as raycast's)
-    box = inside[0].bbox()
+    box = shape_bbox(inside[0])
     corners = np.array([[x, y, z] for x in (box.min.x, box.max.x) for y in (box.min.y, box.max.y)
                         for z in (box.min.z, box.max.z)], dtype=np.float64)
     far_clip = float(sensor.far_clip()) if hasattr(sensor, "far_clip") else float("nan")
@@ -494,7 +495,7 @@ def unenclosed_exteriors(scene, media) -> list:
         ext = sh.exterior_medium()
         if ext is None or ext.ptr not in ptrs or not escapes_to_zero(ext):
             continue
-        c = np.array(sh.bbox().center(), np.float64)
+        c = np.array(shape_bbox(sh).center(), np.float64)
         holders = [o for o in shapes if o is not sh and o.interior_medium() is not None
                    and o.interior_medium().ptr == ext.ptr]
         if not any(point_inside_shape(scene, o, c) for o in holders):
@@ -535,7 +536,7 @@ def unnested_interiors(scene) -> list:
                                ("HeterogeneousMedium", "HomogeneousMedium")], strict=False)
 
     def box(sh):
-        b = sh.bbox()
+        b = shape_bbox(sh)
         return np.array(b.min, np.float64), np.array(b.max, np.float64)
 
     out = []

@@ -251,6 +251,23 @@ def check_pre_memory(resolution) -> None:
 MEDIA = ("HeterogeneousMedium", "HomogeneousMedium")
 
 
+def shape_bbox(shape):
+    """``shape.bbox()``, or where Mitsuba leaves it invalid, the box of the shape's vertex positions. Mitsuba 3.9.1
+    merges the meshes and rectangles of a scene that share a BSDF and media into one mesh as it loads the scene
+    (a ``merge`` shape, class Mesh, id ''), whose ``bbox()`` is ``BoundingBox3f[invalid]`` (min +inf, max -inf):
+    rcq bounds a homogeneous medium by its shapes' box, and a box of six rectangles holding one rendered as if
+    empty (review111: 1.0 against volpath's 0.8501)."""
+    box = shape.bbox()
+    if box.valid():
+        return box
+    params = mi.traverse(shape)
+    if "vertex_positions" in params:
+        v = np.array(params["vertex_positions"], np.float64).reshape(-1, 3)
+        if v.size:
+            return mi.ScalarBoundingBox3f(v.min(axis=0).tolist(), v.max(axis=0).tolist())
+    return box
+
+
 def volume_shapes(scene) -> list:
     """Shapes of the scene whose interior is a heterogeneous or homogeneous medium."""
     out = []
@@ -375,7 +392,7 @@ def inside_out(scene, shape) -> bool:
     sides alike: False). A ``to_world`` that mirrors (a negative determinant turns a mesh's winding and a
     sphere's normals inside out in Mitsuba 3.9.1), ``flip_normals`` or a mesh wound clockwise does it."""
     dirs = _PROBES / np.linalg.norm(_PROBES, axis=1, keepdims=True)
-    box = shape.bbox()
+    box = shape_bbox(shape)
     lo, hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
     radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
     origin = 0.5 * (lo + hi) - 2.0 * radius * dirs
@@ -398,7 +415,7 @@ def inside_out(scene, shape) -> bool:
 def _point_inside(scene, shape, p) -> bool:
     """Whether the world point ``p`` is inside the closed, outward-facing ``shape`` (its bounding box, then the
     first crossing of it along a ray from ``p``, leaving it: inside)."""
-    lo, hi = np.array(shape.bbox().min, np.float64), np.array(shape.bbox().max, np.float64)
+    lo, hi = (np.array(shape_bbox(shape).min, np.float64), np.array(shape_bbox(shape).max, np.float64))
     if np.any(p <= lo) or np.any(p >= hi):
         return False
     ptr = mi.ShapePtr(shape)
@@ -421,7 +438,7 @@ def hollow_of(scene, shape, shapes):
     volpath 0.9165, as the same hollow written with ``exterior``, 0.9166); raycast's walk follows the same
     rule. Without such a shape its interior medium reaches beyond every surface, and volpath renders black.
     For a homogeneous medium only a shape of the same medium counts (its box bounds rcq's one voxel)."""
-    lo, hi = np.array(shape.bbox().min, np.float64), np.array(shape.bbox().max, np.float64)
+    lo, hi = (np.array(shape_bbox(shape).min, np.float64), np.array(shape_bbox(shape).max, np.float64))
     med = shape.interior_medium()
     for o in shapes:
         if o.ptr == shape.ptr:
@@ -432,7 +449,7 @@ def hollow_of(scene, shape, shapes):
             # of another medium: raycast 0.9833 against volpath's 0.9664); a shape of the same medium around it
             # makes the box (review102)
             continue
-        olo, ohi = np.array(o.bbox().min, np.float64), np.array(o.bbox().max, np.float64)
+        olo, ohi = np.array(shape_bbox(o).min, np.float64), np.array(shape_bbox(o).max, np.float64)
         if np.all(olo <= lo) and np.all(ohi >= hi) and not inside_out(scene, o) \
                 and _point_inside(scene, o, 0.5 * (lo + hi)):
             return o
@@ -532,7 +549,7 @@ def _homogeneous(shape, med, params, box=None) -> tuple[np.ndarray, np.ndarray]:
         what = "a homogeneous medium" if box is None else "a heterogeneous medium's constvolume"
         raise SceneError(f"{what} needs one finite 'sigma_t' value (got {got}){who}; "
                          f"the ray caster needs a scalar extinction{fix}")
-    box = shape.bbox() if box is None else box
+    box = shape_bbox(shape) if box is None else box
     lo, hi = np.array(box.min, dtype=np.float64), np.array(box.max, dtype=np.float64)
     extent = np.where(hi > lo, hi - lo, 1.0)
     to_world = np.eye(4)
