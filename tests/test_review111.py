@@ -320,3 +320,29 @@ def test_open_pieces_that_leave_a_hole_stay_refused(how, tmp_path):
         _hemispheres(tmp_path, keep=("upper",))
     msg = _refusal(_scene({"ma": _medium(), **shapes}))
     assert "is not closed" in msg and "edges lie in one face only" in msg, msg
+
+
+def test_compare_sees_an_absorbing_medium_through_an_index_matched_dielectric(tmp_path):
+    """A user runs ``rcq compare`` (``run_compare``) on the bundled ``absorb.xml`` with the medium's cube inside
+    a sphere of radius 2.5 whose ``dielectric`` has ``int_ior = ext_ior = 1.33`` (the tank of water in water).
+    volpath's camera rays cross it unchanged (eta 1), and raycast renders the medium. compare's walks stopped
+    at the sphere as at a floor: "compare: the camera sees no medium: none of the 8x8 film's pixels' rays meet
+    a shape with an interior medium (before any other surface)", an OptionError, where the medium fills the
+    view. Now the camera rays' walks go through it (the shadow rays' still stop, as volpath's): the agreement
+    runs on 63 of the 64 pixels, passes, and names no shape as undrawn."""
+    import pathlib
+
+    import rcq.scenes
+    from rcq.analysis import compare
+
+    src = pathlib.Path(rcq.scenes.path("absorb.xml"))
+    xml = src.read_text().replace('value="data/absorb.vol"', f'value="{src.parent / "data" / "absorb.vol"}"')
+    assert xml.count("</scene>") == 1 and str(src.parent / "data" / "absorb.vol") in xml
+    xml = xml.replace("</scene>", '<shape type="sphere" id="glass"><float name="radius" value="2.5"/>'
+                      '<bsdf type="dielectric"><float name="int_ior" value="1.33"/>'
+                      '<float name="ext_ior" value="1.33"/></bsdf></shape></scene>')
+    scene = tmp_path / "glass.xml"
+    scene.write_text(xml)
+    r = compare.run_compare(str(scene), str(tmp_path / "out"), res=8, quick=True, progress=lambda *a, **k: None)
+    assert r["agreement"]["passed"] and r["agreement"]["pixels"] > 48, r["agreement"]
+    assert "undrawn_shapes" not in r, r.get("undrawn_shapes")

@@ -317,13 +317,16 @@ def medium_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> np
     return np.broadcast_to(np.array(hit, bool), (H * sub * W * sub,)).reshape(H, sub, W, sub).any(axis=(1, 3))
 
 
-def _through(scene):
+def _through(scene, camera: bool = True):
     """``passes(si)``: whether a walk goes on through the hit ``si`` as volpath does: a medium-transition
     surface, or a null-BSDF shape of no medium (:func:`rcq.volume.grid.invisible_shape`, which volpath neither
-    draws nor stops at; before review73 compare's walks stopped there, as at a floor)."""
-    from rcq.volume.grid import invisible_shape
+    draws nor stops at; before review73 compare's walks stopped there, as at a floor); ``camera``: a camera
+    ray's walk, which also goes straight through an index-matched dielectric (:func:`rcq.volume.grid.index_matched`,
+    eta 1: review111), where volpath's shadow rays stop."""
+    from rcq.volume.grid import index_matched, invisible_shape
 
-    ghosts = [mi.ShapePtr(sh) for sh in scene.shapes() if invisible_shape(sh)]
+    ghosts = [mi.ShapePtr(sh) for sh in scene.shapes() if invisible_shape(sh)
+              or (camera and not sh.is_medium_transition() and sh.emitter() is None and index_matched(sh))]
 
     def passes(si):
         through = si.shape.is_medium_transition()
@@ -503,7 +506,7 @@ def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
     if not pts:
         return False
     p = np.concatenate(pts)
-    passes = _through(scene)
+    passes = _through(scene, camera=False)  # (a shadow ray stops at an index-matched dielectric)
     for light in scene_lights(scene, "scattering"):
         if light.kind == "directional":
             d = np.broadcast_to(-np.array(light.vector, np.float64), p.shape)
