@@ -1,6 +1,8 @@
 r"""A user's review: a medium bounded by several open shapes that close together (Mitsuba's ``cylinder`` capped by
-two ``disk`` shapes), rendered with ``raycast`` and checked against Mitsuba's ``volpath``. Each test's docstring
-says what the user did, what happened before and what happens now.
+two ``disk`` shapes; rectangles and mesh pieces, which Mitsuba merges into one mesh), a medium inside an
+index-matched dielectric, and volpath's null-collision estimate with hollows, rendered with ``raycast`` and
+checked against Mitsuba's ``volpath``. Each test's docstring says what the user did, what happened before and
+what happens now.
 
 The statistical test is test_review102's: volpath rendered twice with independent seeds (``a``, ``b``); the
 standard error of the image mean of ``(a + b) / 2`` is ``sqrt(mean((a - b)^2) / (4 n_pixels))``; raycast agrees
