@@ -115,18 +115,21 @@ def test_a_cylinder_capped_by_two_disks_renders_as_volpath_does(turned, recwarn)
     ("the top disk moved up by 0.1", "its rim at p1 (0, 0, 0.8) has no disk"),
     ("the bottom disk facing in", "the cap 'bottom' of the medium's shape 'tube' faces into the cylinder"),
     ("the top disk holding no medium", "its rim at p1 (0, 0, 0.8) has no disk"),
+    ("the cylinder with flip_normals", "the medium's shape 'tube' (Cylinder) faces inwards"),
 ])
 def test_a_cylinder_whose_caps_do_not_close_it_stays_refused_saying_why(how, said):
     """The same capped cylinder with a cap that does not close it: left out, smaller than the rim, off the rim,
     facing into the cylinder (volpath: rays leaving through it take it as entering and escape in the medium, 9
     % of the pixels black), or holding no medium (a plain null-BSDF disk: volpath's rays cross it without
-    changing medium). Refused before with one message for every case, which advised the disks; now refused,
-    naming the cylinder's rim that is open (its centre, p0 or p1 in world space) or the cap that faces in."""
+    changing medium), or the cylinder's wall turned in by ``flip_normals`` (volpath: 12 % of the pixels black).
+    Refused before with one message for every case, which advised the disks; now refused, naming the
+    cylinder's rim that is open (its centre, p0 or p1 in world space), the cap that faces in, or the wall."""
     change = {"the bottom disk left out": dict(bottom="remove"),
               "the top disk smaller (radius 0.7)": dict(top={"to_world": T().translate([0, 0, 0.8]).scale(0.7)}),
               "the top disk moved up by 0.1": dict(top={"to_world": T().translate([0, 0, 0.9]).scale(0.8)}),
               "the bottom disk facing in": dict(bottom={"flip_normals": False}),
-              "the top disk holding no medium": dict(top={"interior": None})}[how]
+              "the top disk holding no medium": dict(top={"interior": None}),
+              "the cylinder with flip_normals": dict(tube={"flip_normals": True})}[how]
     top = change.get("top")
     if top and "interior" in top:
         d = _capped(top="remove")
