@@ -85,7 +85,15 @@ from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
 from rcq.options import CACHES, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier, voxel_values
-from rcq.volume.grid import Grid, HeldArray, check_unseen_media, find_grids, volume_shapes, warn_undrawn_shapes
+from rcq.volume.grid import (
+    Grid,
+    HeldArray,
+    check_unseen_media,
+    find_grids,
+    shape_bbox,
+    volume_shapes,
+    warn_undrawn_shapes,
+)
 from rcq.volume.lookup import PAD, DataLookup, fold_padding
 from rcq.volume.preintegrate import make_table
 
@@ -694,7 +702,8 @@ class VolumeRenderer:
             for g in grids:
                 self._warn_about(scene, g)
             if previous is None:  # a scene new to this renderer (not new data in the same one)
-                warn_undrawn_shapes(scene, "raycast", stacklevel=4)
+                warn_undrawn_shapes(scene, "raycast", stacklevel=4,
+                                    scattering=any(g.albedo_max > 0 for g in grids))
                 for sh, m in unenclosed_exteriors(scene, [g.medium for g in grids if g.medium is not None]):
                     warnings.warn("raycast: " + unenclosed_exterior_message(sh, m), stacklevel=4)
                 for sh, outer in unnested_interiors(scene):  # a sphere of smoke in a cube of fog, no exterior
@@ -1517,7 +1526,7 @@ class VolumeRenderer:
             in B, as its sensor says; a camera in a hollow of A (a sphere whose exterior alone is A) whose
             sensor names none is in none (review102: both were warned of as in A's cube, seeing none of A)."""
             def box(x):
-                return np.array(x.bbox().min, np.float64), np.array(x.bbox().max, np.float64)
+                return np.array(shape_bbox(x).min, np.float64), np.array(shape_bbox(x).max, np.float64)
 
             lo, hi = box(sh)
             return any(np.all(box(o)[0] >= lo) and np.all(box(o)[1] <= hi) and point_inside_shape(scene, o, q)

@@ -251,6 +251,23 @@ def check_pre_memory(resolution) -> None:
 MEDIA = ("HeterogeneousMedium", "HomogeneousMedium")
 
 
+def shape_bbox(shape):
+    """``shape.bbox()``, or where Mitsuba leaves it invalid, the box of the shape's vertex positions. Mitsuba 3.9.1
+    merges the meshes and rectangles of a scene that share a BSDF and media into one mesh as it loads the scene
+    (a ``merge`` shape, class Mesh, id ''), whose ``bbox()`` is ``BoundingBox3f[invalid]`` (min +inf, max -inf):
+    rcq bounds a homogeneous medium by its shapes' box, and a box of six rectangles holding one rendered as if
+    empty (review111: 1.0 against volpath's 0.8501)."""
+    box = shape.bbox()
+    if box.valid():
+        return box
+    params = mi.traverse(shape)
+    if "vertex_positions" in params:
+        v = np.array(params["vertex_positions"], np.float64).reshape(-1, 3)
+        if v.size:
+            return mi.ScalarBoundingBox3f(v.min(axis=0).tolist(), v.max(axis=0).tolist())
+    return box
+
+
 def volume_shapes(scene) -> list:
     """Shapes of the scene whose interior is a heterogeneous or homogeneous medium."""
     out = []
@@ -277,36 +294,59 @@ def check_unseen_media(scene, grids) -> None:
                 "or an exterior may name); put it inside a shape or remove the reference")
 
 
+def index_matched(sh) -> str | None:
+    """``sh``'s BSDF class where it is a ``dielectric`` or ``thindielectric`` whose indices are equal (eta = 1,
+    ``int_ior = ext_ior``) with no ``specular_transmittance``, else None. Mitsuba 3.9.1 allows eta = 1 for both
+    (``src/bsdfs/dielectric.cpp`` refuses negative indices only); its Fresnel reflectance is then 0 at every
+    angle and every sample goes straight on with weight 1 (``refract`` with eta 1 is ``-wi``; the radiance scale
+    1 / eta^2 is 1): camera rays cross it unchanged. A ``dielectric`` has no null lobe, so volpath's shadow rays
+    stop at it (``eval_null_transmission`` 0); a ``thindielectric``'s transmission is a null lobe, of weight
+    ``1 - r`` = 1 there, which shadow rays cross too."""
+    bsdf = sh.bsdf()
+    if bsdf is None or bsdf.class_name() not in ("SmoothDielectric", "ThinDielectric"):
+        return None
+    params = mi.traverse(bsdf)
+    if any(k.startswith("specular_transmittance") for k in params.keys()) or "eta" not in params:
+        return None
+    eta = np.array(params["eta"], np.float64).ravel()
+    return bsdf.class_name() if eta.size == 1 and eta[0] == 1.0 else None
+
+
 def invisible_shape(sh) -> bool:
-    """Whether ``sh`` is no medium's boundary and invisible to volpath as well: a ``null`` BSDF and no area
-    emitter. volpath passes through it (its null BSDF's sample; shadow rays take its null transmission, 1) and
-    keeps the medium it is in; rcq walks through it too."""
+    """Whether ``sh`` is no medium's boundary and invisible to volpath as well: a ``null`` BSDF (or a
+    ``thindielectric`` of eta 1, :func:`index_matched`) and no area emitter. volpath passes through it (its
+    null BSDF's sample; shadow rays take its null transmission, 1) and keeps the medium it is in; rcq walks
+    through it too."""
     if sh.is_medium_transition() or sh.emitter() is not None:
         return False
     bsdf = sh.bsdf()
-    return bsdf is not None and bsdf.class_name() in ("Null", "NullBSDF")
+    return bsdf is not None and (bsdf.class_name() in ("Null", "NullBSDF") or index_matched(sh) == "ThinDielectric")
 
 
-def undrawn_shapes(scene) -> list[str]:
+def undrawn_shapes(scene, scattering: bool = True) -> list[str]:
     """The scene's shapes that rcq's integrators do not draw (volpath does): those that are no medium's
     boundary (a floor, a mesh, an area light's emitting shape), as ``'id' (class, an area light)``. A
     null-BSDF shape of no medium (:func:`invisible_shape`) is drawn by neither: not counted (review73: a
     null-BSDF sphere in front of a medium was said "not drawn (volpath draws it)", and compare left its pixels
-    out)."""
+    out). ``scattering=False`` (no medium scatters light): an index-matched ``dielectric`` (:func:`index_matched`)
+    is not counted either: it changes no camera ray, and stops only volpath's shadow rays (review111: 0.8954
+    with it, 0.8955 without, an absorbing medium inside; lit by a sun and scattering, 0.8954 against 0.9783)."""
     out = []
     for sh in scene.shapes():
         if sh.is_medium_transition() or invisible_shape(sh):
+            continue
+        if not scattering and sh.emitter() is None and index_matched(sh):
             continue
         light = ", an area light" if sh.emitter() is not None else ""
         out.append(f"{sh.id() or '(no id)'!r} ({sh.class_name()}{light})")
     return sorted(out)
 
 
-def warn_undrawn_shapes(scene, integrator: str, stacklevel: int = 3) -> None:
+def warn_undrawn_shapes(scene, integrator: str, stacklevel: int = 3, scattering: bool = True) -> None:
     """One UserWarning naming the shapes :func:`undrawn_shapes` finds, if any."""
     import warnings
 
-    names = undrawn_shapes(scene)
+    names = undrawn_shapes(scene, scattering)
     if names:
         shown = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
         many = len(names) > 1
@@ -352,7 +392,7 @@ def inside_out(scene, shape) -> bool:
     sides alike: False). A ``to_world`` that mirrors (a negative determinant turns a mesh's winding and a
     sphere's normals inside out in Mitsuba 3.9.1), ``flip_normals`` or a mesh wound clockwise does it."""
     dirs = _PROBES / np.linalg.norm(_PROBES, axis=1, keepdims=True)
-    box = shape.bbox()
+    box = shape_bbox(shape)
     lo, hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
     radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
     origin = 0.5 * (lo + hi) - 2.0 * radius * dirs
@@ -375,7 +415,7 @@ def inside_out(scene, shape) -> bool:
 def _point_inside(scene, shape, p) -> bool:
     """Whether the world point ``p`` is inside the closed, outward-facing ``shape`` (its bounding box, then the
     first crossing of it along a ray from ``p``, leaving it: inside)."""
-    lo, hi = np.array(shape.bbox().min, np.float64), np.array(shape.bbox().max, np.float64)
+    lo, hi = (np.array(shape_bbox(shape).min, np.float64), np.array(shape_bbox(shape).max, np.float64))
     if np.any(p <= lo) or np.any(p >= hi):
         return False
     ptr = mi.ShapePtr(shape)
@@ -398,7 +438,7 @@ def hollow_of(scene, shape, shapes):
     volpath 0.9165, as the same hollow written with ``exterior``, 0.9166); raycast's walk follows the same
     rule. Without such a shape its interior medium reaches beyond every surface, and volpath renders black.
     For a homogeneous medium only a shape of the same medium counts (its box bounds rcq's one voxel)."""
-    lo, hi = np.array(shape.bbox().min, np.float64), np.array(shape.bbox().max, np.float64)
+    lo, hi = (np.array(shape_bbox(shape).min, np.float64), np.array(shape_bbox(shape).max, np.float64))
     med = shape.interior_medium()
     for o in shapes:
         if o.ptr == shape.ptr:
@@ -409,7 +449,7 @@ def hollow_of(scene, shape, shapes):
             # of another medium: raycast 0.9833 against volpath's 0.9664); a shape of the same medium around it
             # makes the box (review102)
             continue
-        olo, ohi = np.array(o.bbox().min, np.float64), np.array(o.bbox().max, np.float64)
+        olo, ohi = np.array(shape_bbox(o).min, np.float64), np.array(shape_bbox(o).max, np.float64)
         if np.all(olo <= lo) and np.all(ohi >= hi) and not inside_out(scene, o) \
                 and _point_inside(scene, o, 0.5 * (lo + hi)):
             return o
@@ -509,7 +549,7 @@ def _homogeneous(shape, med, params, box=None) -> tuple[np.ndarray, np.ndarray]:
         what = "a homogeneous medium" if box is None else "a heterogeneous medium's constvolume"
         raise SceneError(f"{what} needs one finite 'sigma_t' value (got {got}){who}; "
                          f"the ray caster needs a scalar extinction{fix}")
-    box = shape.bbox() if box is None else box
+    box = shape_bbox(shape) if box is None else box
     lo, hi = np.array(box.min, dtype=np.float64), np.array(box.max, dtype=np.float64)
     extent = np.where(hi > lo, hi - lo, 1.0)
     to_world = np.eye(4)
@@ -551,11 +591,100 @@ def _mesh_edges(shape) -> tuple[int, int]:
     return int((counts == 1).sum()), int((np.bincount(which.ravel(), weights=forward) != 0).sum())
 
 
+def _matrix(shape) -> np.ndarray:
+    """The 4x4 ``to_world`` of an analytic shape (its whole local frame: a cylinder's p0, p1 and radius are
+    folded into it, a disk's ``flip_normals`` too), float64."""
+    return np.array(mi.traverse(shape)["to_world"].matrix, np.float64).reshape(4, 4)
+
+
+def _leaving(shape, o, p) -> bool:
+    """Whether the ray from the world point ``o`` towards ``p`` meets ``shape`` leaving it (d . n > 0: its
+    ``interior`` lies behind, ``SurfaceInteraction::target_medium``)."""
+    d = p - o
+    ray = mi.Ray3f(mi.Point3f(*(float(c) for c in o)), dr.normalize(mi.Vector3f(*(float(c) for c in d))))
+    si = shape.ray_intersect(ray)
+    return bool(si.is_valid()[0]) and bool((dr.dot(si.n, ray.d) > 0.0)[0])
+
+
+def _world(m, p) -> np.ndarray:
+    return m[:3, :3] @ np.asarray(p, np.float64) + m[:3, 3]
+
+
+def capped_cylinders(shapes, strict: bool = True) -> set:
+    """The ``ptr`` of every cylinder of ``shapes`` capped on both rims by a disk of ``shapes`` holding the same
+    media (interior and exterior), and of those disks: together closed, and volpath renders them as one closed
+    shape (its walk takes ``si.target_medium(ray.d)`` at each surface, and so do rcq's walks). A disk is a cap
+    where its unit circle, mapped into the cylinder's local frame (radius 1, z from 0 to 1), is that frame's
+    circle at z = 0 or 1 (its centre on the axis there, its two axes orthonormal in the xy plane; to 1e-4), and
+    its normal faces out of the cylinder (a ray from the cylinder's centre to the cap's leaves through it).
+    SceneError for a cylinder of ``shapes`` with a rim left open (naming it in world space), or with a cap or
+    its wall facing in (volpath's rays leaving through it would take it as entering and escape in the medium,
+    black: 9 % of the pixels of test_review111's tube with its bottom cap facing in); ``strict=False``: such a
+    cylinder is left out instead."""
+    disks = [s for s in shapes if s.class_name() == "Disk"]
+    closed = set()
+    for tube in (s for s in shapes if s.class_name() == "Cylinder"):
+        try:
+            closed |= {tube.ptr} | {c.ptr for c in _caps(tube, disks)}
+        except SceneError:
+            if strict:
+                raise
+    return closed
+
+
+def _caps(tube, disks) -> list:
+    """The two disks of ``disks`` that cap the cylinder ``tube`` (:func:`capped_cylinders`), or SceneError."""
+    m = _matrix(tube)
+    inv = np.linalg.inv(m)
+    media = (tube.interior_medium().ptr, getattr(tube.exterior_medium(), "ptr", None))
+    name = tube.id() or "Cylinder"
+    centre = _world(m, (0.0, 0.0, 0.5))
+    if not _leaving(tube, centre, _world(m, (1.0, 0.0, 0.5))):
+        raise SceneError(
+            f"the medium's shape {name!r} (Cylinder) faces inwards (flip_normals, or a to_world that mirrors): "
+            "volpath's rays leaving it take it as entering and escape in the medium, rendering black; "
+            "remove flip_normals from it (or the mirror from its to_world)")
+    caps = []
+    for z, end in ((0.0, "p0"), (1.0, "p1")):
+        found = None
+        for disk in disks:
+            if (disk.interior_medium().ptr, getattr(disk.exterior_medium(), "ptr", None)) != media:
+                continue
+            local = inv @ _matrix(disk)
+            axes = local[:3, :2]
+            if np.abs(local[:3, 3] - (0.0, 0.0, z)).max() < 1e-4 and np.abs(axes[2]).max() < 1e-4 \
+                    and np.abs(axes[:2].T @ axes[:2] - np.eye(2)).max() < 1e-4:
+                found = disk
+                break
+        rim = ", ".join(f"{round(float(c), 6) + 0.0:g}" for c in _world(m, (0.0, 0.0, z)))
+        if found is None:
+            raise SceneError(
+                f"the medium's shape {name!r} (Cylinder) is not closed (Mitsuba's cylinder has no caps: its "
+                f"rim at {end} ({rim}) has no disk holding the same medium on it, of its radius and placement): "
+                "volpath's rays that leave its inside through the opening carry the medium away and render "
+                "black; cap each rim with a 'disk' whose to_world maps its unit circle onto the rim (e.g. "
+                "translate to the rim's centre, then scale by the radius, the frame turned as the cylinder's), "
+                "with the cylinder's interior and exterior and facing out (flip_normals on the p0 end), or "
+                "bound the medium by one closed mesh")
+        if not _leaving(found, centre, _world(m, (0.0, 0.0, z))):
+            raise SceneError(
+                f"the cap {found.id() or 'Disk'!r} of the medium's shape {name!r} faces into the cylinder (its "
+                "normal points inwards): volpath's rays leaving through it take it as entering and escape in "
+                "the medium, rendering black; turn it out (flip_normals=true on the disk at p0, none at p1, "
+                "for a disk whose to_world does not mirror)")
+        caps.append(found)
+    return caps
+
+
 def _check_closed(shapes) -> None:
-    """Every medium's shape is closed. volpath's ray that enters an open shape and leaves its inside through
+    """Every medium's shape is closed, on its own or as a cylinder with two disk caps
+    (:func:`capped_cylinders`). volpath's ray that enters an open shape and leaves its inside through
     the opening keeps the medium (no surface says it left) and escapes in it, which renders black; rcq
     marched on to the medium's box instead, another image."""
+    capped = capped_cylinders(shapes)
     for shape in shapes:
+        if shape.ptr in capped:
+            continue
         name = shape.class_name()
         why = _OPEN_SHAPES.get(name)
         if why is None and shape.is_mesh():
@@ -576,8 +705,8 @@ def _check_closed(shapes) -> None:
                 f"the medium's shape {shape.id() or name!r} ({name}) is not closed ({why}): volpath's rays "
                 "that leave its inside through the opening carry the medium away and render black; bound the "
                 "medium by a closed shape (a cube, a sphere, a closed obj/ply mesh, e.g. a cylinder with caps in "
-                "one mesh; each shape holding the medium must be closed on its own: a cylinder capped by disk "
-                "shapes is refused too)")
+                "one mesh, or a cylinder capped by two disks of its radius on its rims, holding the same medium; "
+                "other open shapes must each be closed on their own)")
 
 
 def _check_instanced_media(scene, shapes) -> None:
