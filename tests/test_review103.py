@@ -208,7 +208,8 @@ def test_bad_numbers_in_the_options_are_refused_naming_them(integrator, match):
     with pytest.raises(RuntimeError) as info:
         _scene(PROFILE, integrator)
     text = str(info.value)
-    assert "OptionError" in text and re.search(match, text), text[-400:]
+    # (a TF control point's refusal is a PointError, review100's OptionError that carries the point's row and column)
+    assert re.search(r"\b(OptionError|PointError)\b", text) and re.search(match, text), text[-400:]
 
 
 @pytest.mark.parametrize("what, match", [
