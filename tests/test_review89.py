@@ -208,7 +208,9 @@ def test_a_tf_table_from_a_spreadsheet_is_refused_saying_what_is_read(tmp_path, 
     assert cli.main(["render", "demo", "-D", "res=8", "--raycast", f"tf={table}", "-o", str(tmp_path / "y.png")]) == 2
     err = capsys.readouterr().err
     assert f"rcq: error: raycast: 'tf' = {str(table)!r} is a table (.csv)" in err
-    assert err.strip().endswith('tf=linear with tf_points="value r g b alpha; ..."'), err
+    # (review104: a refusal of the scene's options ends by naming the -D values it was loaded with)
+    assert err.strip().endswith('tf=linear with tf_points="value r g b alpha; ..." '
+                                '(the scene loaded with -D res=8)'), err
     # the inline form the refusal gives renders the table's rows over the preset's TF
     assert cli.main(["render", str(ct), "--res", "16", "-o", str(tmp_path / "z.png"), "-q", "--raycast", "tf=linear",
                      "--raycast", "tf_points=-1000 0 0 0 0; 0 0.8 0.4 0.3 0.02; 1000 1 1 1 0.9"]) == 0
