@@ -530,7 +530,8 @@ def unnested_interiors(scene) -> list:
     # (an inside-out shape holding the medium of a shape around it is a hollow in it, review102: rays leaving it
     # by its normals, into the hollow, take its exterior as they should; not said)
     shapes = [sh for sh in scene.shapes() if sh.is_medium_transition() and sh.interior_medium() is not None]
-    turned = {sh.ptr for sh in shapes if inside_out(scene, sh)}
+    if len(shapes) < 2:  # nothing to be nested in (and no orientation probe launched: see below)
+        return []
     # a cylinder's disk caps lie in its box (a turned one: inside it), but are its boundary, not nested in it
     capped = capped_cylinders([sh for sh in shapes if sh.interior_medium().class_name() in
                                ("HeterogeneousMedium", "HomogeneousMedium")], strict=False)
@@ -541,7 +542,7 @@ def unnested_interiors(scene) -> list:
 
     out = []
     for sh in shapes:
-        if sh.ptr in turned or sh.ptr in capped:
+        if sh.ptr in capped:
             continue
         lo, hi = box(sh)
         c = 0.5 * (lo + hi)
@@ -553,7 +554,10 @@ def unnested_interiors(scene) -> list:
             if np.all(olo <= lo) and np.all(ohi >= hi) and not (np.all(olo == lo) and np.all(ohi == hi)) \
                     and point_inside_shape(scene, o, c):
                 around.append((float(np.prod(ohi - olo)), o))
-        if not around:
+        # the orientation probe (rays traced, read back) only for a shape inside another: run for every shape at
+        # every new scene's first frame, it made the kernels of later frames of other scenes differ from run to
+        # run (tests/test_review7.py's kernel-reuse tests failed in 4 of 6 runs under pytest -n 2; 0 of 12 after)
+        if not around or inside_out(scene, sh):
             continue
         outer = min(around, key=lambda t: t[0])[1]
         ext = sh.exterior_medium()
