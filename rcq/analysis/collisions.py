@@ -30,7 +30,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.analysis.offsets import _sigma_world, pixel_rays
+from rcq.analysis.offsets import CHUNK_POINTS, _sigma_world, pixel_rays
 
 #: the most steps along a ray (half a voxel each where the grid is small enough)
 MAX_STEPS = 1024
@@ -163,15 +163,22 @@ def null_collisions_in(grids, o: np.ndarray, d: np.ndarray, pieces, steps: int |
             oo, dd, a = o[here], d[here], t0[here]
             h = (t1[here] - a) / k_steps
             n, tt = np.zeros(here.size), tau[here]
-            for k in range(k_steps):
-                sig = _sigma_world(g, oo + dd * (a + (k + 0.5) * h)[:, None])
-                sig = np.minimum(sig, mu) if mu > 0 else sig  # (a homogeneous medium: no nulls, it attenuates)
-                sh = sig * h
+            # the steps' lookups a chunk of them at a time (review110; a Python loop over the steps before, with
+            # a lookup of these rays alone each): the same points and sums in the same order, the same bits
+            chunk = max(1, CHUNK_POINTS // here.size)
+            for k0 in range(0, k_steps, chunk):
+                kk = np.arange(k0, min(k0 + chunk, k_steps), dtype=np.float64)[:, None]
+                sigs = _sigma_world(g, oo + dd * (a + (kk + 0.5) * h)[..., None])
+                sigs = np.minimum(sigs, mu) if mu > 0 else sigs  # (a homogeneous medium: no nulls, it attenuates)
+                shs = sigs * h
                 if mu > 0:
                     with np.errstate(divide="ignore", invalid="ignore"):
-                        seg = np.where(sh > 1e-12, -np.expm1(-sh) / np.where(sig > 0, sig, 1.0), h)
-                    n += (mu - sig) * np.exp(-tt) * seg
-                tt = tt + sh
+                        segs = np.where(shs > 1e-12, -np.expm1(-shs) / np.where(sigs > 0, sigs, 1.0), h)
+                    nulls = (mu - sigs)
+                for r in range(shs.shape[0]):  # the transmittance carried step by step, in the loop's order
+                    if mu > 0:
+                        n += nulls[r] * np.exp(-tt) * segs[r]
+                    tt = tt + shs[r]
             out[here] += n
             tau[here] = tt
     return out

@@ -71,12 +71,22 @@ def offset_epsilon(p) -> np.ndarray:
     return (1.0 + np.abs(np.asarray(p, dtype=np.float64)).max(axis=-1)) * RAY_EPSILON
 
 
+#: points a vectorised pass over a segment's steps looks up at once (:func:`_tau_segment`): 16 Ki, whose
+#: lookup's temporaries (128 KiB each) stay in cache (a million at once took 3 times as long a point)
+CHUNK_POINTS = 1 << 14
+
+
 def _sigma_world(grid: Grid, p: np.ndarray) -> np.ndarray:
-    """sigma_t * scale at world points p (0 outside the medium's world-axis-aligned box)."""
+    """sigma_t * scale at world points p (..., 3) (0 outside the medium's world-axis-aligned box). A stack
+    (S, N, 3) gives each (N, 3) slice bit for bit what it gives alone: ``p @ M.T`` of a stack is one matrix
+    product a slice (OpenBLAS's result for a row depends on the rows multiplied with it: rows of a (5, 3)
+    product differ in the last bit from the same rows' (2, 3) product), the rest is elementwise."""
     M = np.asarray(grid.to_local, dtype=np.float64)
     corners = np.array([[i, j, k, 1.0] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) @ np.linalg.inv(M).T
     lo, hi = corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
-    inside = np.all((p >= lo) & (p <= hi), axis=-1)
+    inside = (p[..., 0] >= lo[0]) & (p[..., 0] <= hi[0])  # np.all over the last axis of 3: 5 times as long
+    for i in (1, 2):
+        inside &= (p[..., i] >= lo[i]) & (p[..., i] <= hi[i])
     u = p @ M[:3, :3].T + M[:3, 3]
     return np.where(inside, np.maximum(trilinear_ref(grid.stored_data(), u, grid.wrap), 0.0) * grid.scale, 0.0)
 
@@ -85,8 +95,18 @@ def _tau_segment(grid: Grid, a: np.ndarray, b: np.ndarray, steps: int) -> np.nda
     """Optical depth (float64 midpoint rule, ``steps`` points) of the segments a -> b (N, 3)."""
     tau = np.zeros(a.shape[0])
     length = np.linalg.norm(b - a, axis=1)
-    for k in range(steps):
-        tau += _sigma_world(grid, a + (b - a) * ((k + 0.5) / steps))
+    if a.shape[0] == 0:
+        return tau
+    ab = b - a
+    # the steps looked up together, a chunk of them at a time (review110: a Python loop over the 512 steps
+    # before, 1.0 s of `rcq compare absorb --quick`, 2 segments of 38 rays: per-call overhead); the same points,
+    # lookups and sum order as that loop's (a + (b - a) * ((k + 0.5) / steps), tau += sigma, k = 0, 1, ...),
+    # so the same bits: tests/test_review110.py
+    chunk = max(1, CHUNK_POINTS // a.shape[0])
+    for k0 in range(0, steps, chunk):
+        t = (np.arange(k0, min(k0 + chunk, steps), dtype=np.float64) + 0.5) / steps
+        for sigma in _sigma_world(grid, a + ab * t[:, None, None]):
+            tau += sigma
     return tau * length / steps
 
 

@@ -1053,6 +1053,30 @@ def lookup_ref(data: np.ndarray, u: np.ndarray, wrap: str = "clamp", filter: str
     return nearest_ref(data, u, wrap) if filter == "nearest" else trilinear_ref(data, u, wrap)
 
 
+def _trilinear_flat(data: np.ndarray, idx, frac) -> np.ndarray:
+    """:func:`trilinear_ref`'s clamped sum for C-contiguous ``data``, bit for bit: the same weights
+    ``(wx * wy) * wz`` (``wx * wy`` made once for both z corners), the same corners added in the same order
+    (dz, dy, dx), each read through one flat index (review110: 3 times faster than the (z, y, x) fancy index
+    with its three clamps a corner, 2.4 against 0.8 s a million points on 16 Ki chunks)."""
+    Z, Y, X = data.shape
+    flat = data.reshape(-1)
+    ix, iy, iz = idx
+    sx = np.minimum(ix + 1, X - 1) - ix  # the next corner's step along each axis, 0 on an axis of one voxel
+    sy = (np.minimum(iy + 1, Y - 1) - iy) * X
+    sz = (np.minimum(iz + 1, Z - 1) - iz) * (X * Y)
+    base = (iz * Y + iy) * X + ix
+    w = [(1 - f, f) for f in frac]
+    wxy = [[w[0][dx] * w[1][dy] for dx in (0, 1)] for dy in (0, 1)]
+    out = np.zeros(base.shape[0])
+    for dz in (0, 1):
+        bz = base + sz if dz else base
+        for dy in (0, 1):
+            by = bz + sy if dy else bz
+            for dx in (0, 1):
+                out += (wxy[dy][dx] * w[2][dz]) * flat[by + sx if dx else by].astype(np.float64)
+    return out
+
+
 def trilinear_ref(data: np.ndarray, u: np.ndarray, wrap: str = "clamp") -> np.ndarray:
     """float64 twin of the gridvolume lookup.
 
@@ -1086,6 +1110,8 @@ def trilinear_ref(data: np.ndarray, u: np.ndarray, wrap: str = "clamp") -> np.nd
         i0 = np.minimum(np.floor(g).astype(np.int64), max(n - 2, 0))
         idx.append(i0)
         frac.append(g - i0)
+    if data.flags.c_contiguous:
+        return _trilinear_flat(data, idx, frac).reshape(out_shape)
     out = np.zeros(u.shape[0])
     for dz in (0, 1):
         for dy in (0, 1):
