@@ -162,6 +162,19 @@ def _cells_reaching_opacity(data: np.ndarray, tf) -> float:
     return hit / total
 
 
+def _any_opacity(sub: np.ndarray, tf, slab_values: int = 1 << 16) -> bool:
+    """Whether ``tf`` gives any of the values ``sub`` opacity: ``np.any(tf.alpha_ref(sub) > 0)``, slab by slab
+    (about ``slab_values`` values each), stopping at the first slab that has one."""
+    sub = np.asarray(sub)
+    if sub.ndim == 0 or sub.size == 0:
+        return bool(np.any(tf.alpha_ref(sub.astype(np.float64)) > 0))
+    per = max(1, slab_values // max(1, sub[0].size))
+    for z0 in range(0, sub.shape[0], per):
+        if np.any(tf.alpha_ref(sub[z0:z0 + per].astype(np.float64)) > 0):
+            return True
+    return False
+
+
 def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None) -> list[str]:
     """Warnings (empty when the TF and the data fit) for a (Z, Y, X) grid and a 1D TF; ``interpolated``:
     the TF classifies values interpolated between voxels (``order`` ``post`` or ``preintegrated``), not the
@@ -170,17 +183,20 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
         return []  # physical mode, or a 2D TF (opacity depends on gradients too)
     data = np.asarray(data)
     lo, hi, pad, share = own_range(data, padding)  # the scanner's padding voxels left out of the range
-    sub = _sample(data).astype(np.float64)
-    alpha = tf.alpha_ref(sub)
+    sub = _sample(data)
+    # whether any voxel has opacity: the sample's slabs in turn, stopping at the first that has (review110: the
+    # whole sample's float64 copy and opacities before, 2 M values a 128^3 grid, where a TF that shows the data
+    # finds one in its first slab); the same values looked up (float32 to float64 is exact), the same answer
+    opaque_any = _any_opacity(sub, tf)
     x0, x1 = _tf_span(tf)
     padded = "" if pad is None else \
         f" (and {100 * share:.3g}% of the voxels hold {padding_text(pad)}, the scanner's padding)"
     where = f"the data spans [{lo:g}, {hi:g}]{padded}; the TF's points span [{x0:g}, {x1:g}] and it has opacity " \
             f"{_opaque_span(tf)}"
     out = []
-    if lo == hi and np.any(alpha > 0):
+    if lo == hi and opaque_any:
         out.append(f"every voxel holds the same value ({lo:g}): the image can show only the grid's box")
-    if not np.any(alpha > 0):
+    if not opaque_any:
         cells = _cells_reaching_opacity(data, tf) if interpolated else 0.0
         if cells > 0:  # post: the samples between voxels can reach it (a thin window between two voxel values)
             out.append(f"no voxel falls where the transfer function has opacity: only values interpolated between "
@@ -195,14 +211,20 @@ def tf_warnings(data: np.ndarray, tf, *, interpolated: bool = True, padding=None
         if float(a_faces.min()) >= OPAQUE:
             out.append(f"every voxel on the grid's faces has opacity >= {OPAQUE:g} per voxel: rays stop at the "
                        f"first voxel and the image shows the box's surface ({where})")
-    own = sub if pad is None else sub[~is_padding(sub, pad)]
-    inside = float(np.mean((own >= x0) & (own <= x1))) if own.size else 0.0
     # beyond its points a TF holds its end values: the sign of other units is an opaque end over the data's bulk
     # (a [0, 1] TF ending opaque on Hounsfield units: a white block); a TF transparent beyond both ends (a window
     # or a hat around an iso-value, as scenes/iso.xml's) is narrow by design and shows the iso-surface
     a_ends = tf.alpha_ref(np.array([x0 - 1.0 - abs(x0), x1 + 1.0 + abs(x1)]))
+    # the voxels' shares inside and beyond the TF's points only where the warning can follow from them (a TF
+    # spanning under 5 % of the data's range, opaque at an end): else neither share can make it (review110:
+    # computed for every TF before, four float64 passes over the sample)
+    if not (0 < x1 - x0 < 0.05 * (hi - lo) and (a_ends[0] > 0 or a_ends[1] > 0)):
+        return out
+    sub = sub.astype(np.float64)
+    own = sub if pad is None else sub[~is_padding(sub, pad)]
+    inside = float(np.mean((own >= x0) & (own <= x1))) if own.size else 0.0
     beyond = float(np.mean(((own < x0) & (a_ends[0] > 0)) | ((own > x1) & (a_ends[1] > 0)))) if own.size else 0.0
-    if inside < 0.01 and beyond >= 0.01 and 0 < x1 - x0 < 0.05 * (hi - lo):
+    if inside < 0.01 and beyond >= 0.01:
         share = "no voxel lies" if inside == 0 else f"only {100 * inside:.2g}% of the voxels lie"
         out.append(f"{share} between the TF's first and last points; the TF may be written for other units "
                    f"(its end values hold beyond them) ({where})")
