@@ -383,3 +383,72 @@ def test_tf_warnings_look_up_one_slab_where_the_tf_shows_the_data(monkeypatch):
     tf = transfer.LinearTF(np.array([[0, 1, 1, 1, 0.1], [1, 1, 1, 1, 0.5]]))
     assert tf_warnings(data, tf) == []
     assert sum(counted) == 65536 + 6 * 64 * 64 + 2, counted
+
+
+# (3) `rcq compare`'s agreement test imported scipy.stats (1.1 s of `rcq compare absorb --quick`, review106) for
+# two functions that scipy.stats itself evaluates with scipy.special.
+
+
+def test_t_and_normal_tails_are_scipy_stats_bit_for_bit():
+    """The agreement test's p values: Student's t and the normal tail through scipy.special, the same bits as
+    scipy.stats.t.sf / norm.sf (the twin: scipy.stats' public functions, their argument checks included) on
+    zeros, subnormals, ties at 1, huge values, +-inf and nan, for df 1 (the clip's lower end), fractional, 1e6
+    (the upper), and inf."""
+    from scipy import stats
+
+    from rcq.analysis.stats import _norm_sf, _t_sf
+
+    x = np.array([0.0, -0.0, 5e-324, 1e-300, 1e-8, 0.5, 1.0, 2.5, 7.0, 40.0, 1e3, 1e300, np.inf, -np.inf, np.nan,
+                  -3.0])
+    for df in (1.0, 1.5, 2.0, 3.7, 30.0, 1e6, np.inf):
+        assert np.array_equal(_t_sf(x, df), stats.t.sf(x, df), equal_nan=True), df
+        for v in (0.0, 1.0, 7.0, np.inf):
+            assert float(_t_sf(v, df)) == float(stats.t.sf(v, df))
+    z = np.concatenate([x, -x])
+    assert np.array_equal(_norm_sf(z), stats.norm.sf(z), equal_nan=True)
+
+
+AGREEMENT_CHILD = r"""
+import json, sys
+import numpy as np
+from rcq.analysis.stats import agreement
+rng = np.random.default_rng(0)
+a = rng.normal(0.5, 0.1, (6, 12, 10))
+b = rng.normal(0.5, 0.1, (8, 12, 10))
+a[:, 0, 0] = b[:, 0, 0] = 0.25  # a pixel both render exactly
+res, t = agreement(a, b, floor=1e-4)
+print(json.dumps({"scipy.stats": "scipy.stats" in sys.modules, "p": [res.p_pixel, res.p_sumsq, res.p_mean,
+                  res.p_region], "passed": res.passed}))
+"""
+
+
+def test_agreement_does_not_import_scipy_stats(tmp_path):
+    """A user runs `rcq compare`: its agreement test (per-pixel Welch t, the sum of t^2, the image mean, the
+    regions) imported scipy.stats, 1.0 to 2.4 s under load, before review110; now it does not, and its p values
+    are those scipy.stats gives (the pixels' p through scipy.stats.t.sf computed here beside it)."""
+    import json
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", AGREEMENT_CHILD], capture_output=True, text=True, cwd=tmp_path,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["scipy.stats"] is False
+    from scipy import stats
+
+    from rcq.analysis.stats import agreement
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(0.5, 0.1, (6, 12, 10))
+    b = rng.normal(0.5, 0.1, (8, 12, 10))
+    a[:, 0, 0] = b[:, 0, 0] = 0.25
+    res, t = agreement(a, b, floor=1e-4)
+    assert got["p"] == [res.p_pixel, res.p_sumsq, res.p_mean, res.p_region] and got["passed"] == res.passed
+    # the pixels' p, from scipy.stats (Welch's dof per pixel, clipped as the test clips it)
+    from rcq.analysis.stats import welch_t
+
+    tt, dof, _, _ = welch_t(a, b, 1e-4)
+    use = t != 0
+    p_min = float((2.0 * stats.t.sf(np.abs(tt[use]), np.clip(dof[use], 1.0, 1e6))).min())
+    assert res.p_pixel == float(-np.expm1(int(use.sum()) * np.log1p(-p_min)))

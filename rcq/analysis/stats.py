@@ -140,6 +140,25 @@ def _tile_inflation(rho: tuple, ny: int, nx: int) -> float:
     return max(1.0, axis(ny) * axis(nx))
 
 
+def _t_sf(x, df):
+    """Student's t survival function, ``scipy.stats.t.sf(x, df)`` for df > 0 (the tests here clip df to [1, 1e6]):
+    the function scipy.stats evaluates there itself (``t_gen._sf``: ``scipy.special.stdtr(df, -x)``; its
+    ``rv_continuous.sf`` adds 0 beyond +inf, 1 at -inf and nan for nan, which stdtr gives too), the same bits
+    (tests/test_review110.py), without importing scipy.stats: 1.0 to 2.4 s of import under load, where
+    scipy.special takes 0.1 to 0.3 s (review110; review106 had moved that import into the functions)."""
+    from scipy import special
+
+    return special.stdtr(np.asarray(df, dtype=np.float64), -np.asarray(x, dtype=np.float64))
+
+
+def _norm_sf(z):
+    """The standard normal survival function, ``scipy.stats.norm.sf(z)``: scipy.stats' own ``_norm_sf``,
+    ``scipy.special.ndtr(-z)`` (see :func:`_t_sf`)."""
+    from scipy import special
+
+    return special.ndtr(-np.asarray(z, dtype=np.float64))
+
+
 def region_test(diff: np.ndarray, se2: np.ndarray, dof: np.ndarray, use: np.ndarray, rho=None) -> float:
     """The region test's p-value: for each tile of :data:`REGION_GRIDS` over the (H, W) image, the tile's
     summed difference over its pixels in ``use`` against the summed per-pixel variances (pixels are
@@ -155,8 +174,6 @@ def region_test(diff: np.ndarray, se2: np.ndarray, dof: np.ndarray, use: np.ndar
     v = np.where(use, se2, 0.0)
     nu = np.clip(np.where(use, dof, 1.0), 1.0, 1e6)
     w = np.where(use, v * v / nu, 0.0)  # Satterthwaite: (sum v)^2 / sum (v^2 / nu)
-    from scipy import stats  # here, not at import (review106): `rcq render` and `rcq sweep` import this module
-    #                          through rcq.analysis.collisions and compare without a test to run: 1.0-1.4 s each
 
     ps = []
     for n in REGION_GRIDS:
@@ -168,8 +185,8 @@ def region_test(diff: np.ndarray, se2: np.ndarray, dof: np.ndarray, use: np.ndar
                 V = float(v[sl].sum()) * _tile_inflation(rho, len(yy), len(xx))
                 if V <= 0:
                     continue
-                ps.append(2.0 * stats.t.sf(abs(float(d[sl].sum())) / math.sqrt(V),
-                                           max(V * V / max(float(w[sl].sum()), 1e-300), 1.0)))
+                ps.append(2.0 * _t_sf(abs(float(d[sl].sum())) / math.sqrt(V),
+                                      max(V * V / max(float(w[sl].sum()), 1e-300), 1.0)))
     if not ps:
         return 1.0
     p_min = min(ps)
@@ -231,10 +248,8 @@ def agreement(
     t_img = np.where(use, t, 0.0)
     if n == 0:
         return Agreement(not mismatch_exact, 1.0, 1.0, 1.0, 0.0, 0, alpha, 1.0), t_img
-    from scipy import stats  # here, not at import: see region_test
-
     tt, nu = t[use], np.clip(dof[use], 1.0, 1e6)
-    p = 2.0 * stats.t.sf(np.abs(tt), nu)
+    p = 2.0 * _t_sf(np.abs(tt), nu)
     p_min = float(p.min())
     p_pixel = float(-np.expm1(n * np.log1p(-p_min))) if p_min < 1 else 1.0
     # sum of t^2: E[F(1,nu)] = nu/(nu-2), Var = 2 nu^2 (nu-1) / ((nu-2)^2 (nu-4)).
@@ -245,12 +260,12 @@ def agreement(
     rho = filter_correlation(rho)
     tau = max(1.0, (rho[0] ** 2 + 2.0 * sum(r * r for r in rho[1:])) ** 2)
     z = (np.sum(tt**2) - mean.sum()) / np.sqrt(var.sum() * tau)
-    p_sumsq = float(stats.norm.sf(z))
+    p_sumsq = float(_norm_sf(z))
     p_region = region_test(diff, se2, dof, use, rho)
     ma = np.asarray(a, dtype=np.float64).reshape(a.shape[0], -1).mean(axis=1)
     mb = np.asarray(b, dtype=np.float64).reshape(b.shape[0], -1).mean(axis=1)
     tm, dofm, _, se2m = welch_t(ma, mb, image_mean_floor(floor, use))
-    p_mean = 1.0 if se2m == 0 else float(2.0 * stats.t.sf(abs(float(tm)), max(float(dofm), 1.0)))
+    p_mean = 1.0 if se2m == 0 else float(2.0 * _t_sf(abs(float(tm)), max(float(dofm), 1.0)))
     passed = (not mismatch_exact) and min(p_pixel, p_sumsq, p_mean, p_region) > alpha
     return (
         Agreement(passed, p_pixel, p_sumsq, p_mean, float(np.abs(tt).max()), n, alpha, p_region),

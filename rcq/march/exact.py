@@ -76,8 +76,10 @@ def optical_depth_exact_between(grid: Grid, o: np.ndarray, d: np.ndarray, t0: np
 
 #: rays x crossings integrated at a time: each ray's breaks (X + Y + Z + 2 of them) make float64 arrays of
 #: that many points (and three coordinates each) in the trilinear lookup, so all rays at once took memory
-#: in proportion to rays x resolution (a 48^2 image of 4 spp on a 256^3 grid peaked at 1.8 GiB)
-_CHUNK_POINTS = 1 << 18
+#: in proportion to rays x resolution (a 48^2 image of 4 spp on a 256^3 grid peaked at 1.8 GiB). 32 Ki since
+#: review110 (256 Ki before): the lookup's temporaries stay in cache, 1.0 to 1.8 s against 2.6 to 3.3 s for
+#: absorb.xml's 48^2 x 4 rays under load, the same bits (each ray's sum its own)
+_CHUNK_POINTS = 1 << 15
 
 
 def _integrate(grid: Grid, a, b, t0, t1) -> np.ndarray:
