@@ -101,8 +101,17 @@ def run_pieces(tree, out, variant):
 
 
 def _report(text):
-    """rcq compare's report without its times (the lines that carry seconds, and every number followed by s)."""
-    return [ln for ln in text.splitlines() if not re.search(r"[0-9] ?s\b|time|extrapolated|measured", ln)]
+    """rcq compare's report without its times: the lines that say seconds left out, and the speed rows' two time
+    columns (first render, warm render: the fields after the method and its setting)."""
+    out = []
+    for ln in text.splitlines():
+        if re.search(r"[0-9] ?s\b|time|extrapolated|measured", ln):
+            continue
+        f = ln.split()
+        if len(f) > 4 and f[0] in ("raycast", "volpath") and re.fullmatch(r"(f|spp)=\S+", f[1]):
+            ln = " ".join(f[:2] + f[4:])
+        out.append(ln)
+    return out
 
 
 def main():
