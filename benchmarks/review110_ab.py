@@ -184,7 +184,11 @@ def main():
         jb, jn = (json.load(open(os.path.join(outs[t], "cmp", "compare.json"))) for t in (base, k))
         for key in ("offsets", "agreement", "volpath_null_collisions", "reference_vs_exact", "medium_pixels"):
             same[f"{k} compare.json {key}"] = jb.get(key) == jn.get(key)
+        rows_b, rows_n = ([{f: v for f, v in row.items() if f not in ("seconds", "compile_s")} for row in j["rows"]]
+                          for j in (jb, jn))
+        same[f"{k} compare.json rows (FLIP, RMSE, ...; times left out)"] = rows_b == rows_n
         rb, rn = (_report(stdout[("compare absorb --quick", t)]) for t in (base, k))
+        rb, rn = ([ln.replace(outs[t], "OUT") for ln in r] for t, r in ((base, rb), (k, rn)))
         same[f"{k} compare report lines without times"] = rb == rn
         if rb != rn:
             same[f"{k} report diff"] = [x for x in zip(rb, rn, strict=False) if x[0] != x[1]][:5]

@@ -452,3 +452,48 @@ def test_agreement_does_not_import_scipy_stats(tmp_path):
     use = t != 0
     p_min = float((2.0 * stats.t.sf(np.abs(tt[use]), np.clip(dof[use], 1.0, 1e6))).min())
     assert res.p_pixel == float(-np.expm1(int(use.sum()) * np.log1p(-p_min)))
+
+
+FLIP_CHILD = r"""
+import json, os, sys
+import numpy as np
+import rcq
+rcq.set_variant("llvm_ad_rgb")
+from rcq.io import images as io
+rng = np.random.default_rng(0)
+a = rng.random((48, 48, 3)).astype(np.float32)
+b = np.clip(a + rng.normal(0, 0.05, a.shape).astype(np.float32), 0, 1)
+if sys.argv[1] == "helper":
+    flip = io.flip_evaluator()
+else:
+    import flip_evaluator as flip
+err, mean = flip.evaluate(a, b, "LDR")[:2]
+print(json.dumps({"mean": repr(float(mean)), "sum": repr(float(np.asarray(err, np.float64).sum())),
+                  "env": os.environ.get("OMP_WAIT_POLICY"), "again": io.flip_evaluator() is flip}))
+"""
+
+
+@pytest.mark.parametrize("user_policy", [None, "ACTIVE"])
+def test_flip_imported_with_passive_openmp_threads_same_numbers(tmp_path, user_policy):
+    """`rcq compare` computes FLIP for each of its rows: 9 calls of 0.09 s each on a 48^2 image before review110 (the
+    OpenMP threads FLIP brings spinning against Dr.Jit's; 3 to 10 ms each where they wait passively). Now
+    flip_evaluator is imported with OMP_WAIT_POLICY=PASSIVE for the import alone: the same FLIP map and mean as a
+    plain import, bit for bit, the environment as it was after (a user's own OMP_WAIT_POLICY left as set, and
+    used), and the module imported once."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if user_policy:
+        env["OMP_WAIT_POLICY"] = user_policy
+    got = {}
+    for how in ("helper", "plain"):
+        proc = subprocess.run([sys.executable, "-c", FLIP_CHILD, how], capture_output=True, text=True, cwd=tmp_path,
+                              env=env, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        got[how] = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["helper"]["mean"] == got["plain"]["mean"] and got["helper"]["sum"] == got["plain"]["sum"]
+    assert got["helper"]["env"] == user_policy and got["helper"]["again"] is True
+    assert 0 < float(got["helper"]["mean"]) < 1

@@ -273,8 +273,7 @@ def metrics(img: np.ndarray, ref: np.ndarray) -> dict:
         "psnr_db": float("inf") if mse == 0 else 10 * math.log10(peak * peak / mse),
     }
     try:
-        import flip_evaluator as flip
-
+        flip = io.flip_evaluator()  # its OpenMP threads waiting passively (review110)
         a = io.srgb8(ref).astype(np.float32) / 255.0
         b = io.srgb8(img).astype(np.float32) / 255.0
         out["flip"] = float(flip.evaluate(a, b, "LDR")[1])

@@ -505,13 +505,11 @@ def psnr(img: np.ndarray, ref: np.ndarray) -> float:
 
 def flip(img: np.ndarray, ref: np.ndarray) -> float:
     """Mean LDR-FLIP (NVIDIA's ``flip-evaluator``) of the sRGB-encoded images (0: identical)."""
-    import flip_evaluator
-
     from rcq.io import images as io
 
     a = io.srgb8(ref).astype(np.float32) / 255.0
     b = io.srgb8(img).astype(np.float32) / 255.0
-    return float(flip_evaluator.evaluate(a, b, "LDR")[1])
+    return float(io.flip_evaluator().evaluate(a, b, "LDR")[1])
 
 
 # -- the loop ----------------------------------------------------------------

@@ -598,3 +598,25 @@ def write_image(path: str, img, *, alpha: bool = False, exposure: float = 0.0) -
             Image.fromarray(out).save(tmp, format="PNG")
         else:
             Image.fromarray(out).save(tmp, format="JPEG", quality=92)
+
+
+def flip_evaluator():
+    """NVIDIA's ``flip_evaluator`` module, imported with its OpenMP runtime's threads waiting passively
+    (``OMP_WAIT_POLICY=PASSIVE`` for the import alone, where the user has not set it; the environment is put back
+    after). FLIP links its own libgomp, which reads the variable when it loads; its threads spinning at each
+    barrier against Dr.Jit's pool made every call of a 48^2 image 0.09 s on 2 busy cores, 3 to 10 ms passive
+    (review110: 9 calls, 0.85 of `rcq compare absorb --quick`'s 7.3 s under cProfile). The same numbers: the
+    threads' work is unchanged, only how they wait."""
+    import sys
+
+    if "flip_evaluator" in sys.modules:
+        return sys.modules["flip_evaluator"]
+    before = os.environ.get("OMP_WAIT_POLICY")
+    if before is None:
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    try:
+        import flip_evaluator as flip
+    finally:
+        if before is None:
+            os.environ.pop("OMP_WAIT_POLICY", None)
+    return flip
