@@ -384,6 +384,14 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
     if twice:
         raise OptionError(f"sweep: --param {', '.join(map(repr, twice))} given more than once; give each "
                           "parameter once with all its values (name=v1,v2,...)")
+    # review112: -D f=100 with --param f=1,2 rendered f=1 and f=2, the -D dropped without a word
+    both = [n for n in names if n in (defines or {})]
+    if both:
+        n = both[0]
+        values = ",".join(str(v) for v in dict(params)[n])
+        raise OptionError(f"sweep: {n!r} is given both by -D {n}={defines[n]} (fixed) and by --param {n}={values} "
+                          f"(swept); the --param values would replace the -D one: drop -D {n}=... to sweep it, or "
+                          f"--param {n}=... to fix it")
     for n, values in params:
         repeated = sorted({str(v) for v in values if list(values).count(v) > 1})
         if repeated:
@@ -663,6 +671,16 @@ def _claim_folder(out_dir: str, scene_path: str, fresh: bool, lock=None, progres
         raise OptionError(f"sweep: {out_dir!r} holds an rcq study (its .sections/ and results.json), not a sweep: "
                           "the sweep would overwrite its results.json (and --fresh remove it); choose another folder")
     if os.path.isdir(out_dir):
+        # review112: a folder named contact_sheet.png was refused with "pass --fresh to take it over"; --fresh
+        # removes a sweep's files, not folders: it wrote sweep.json, then failed at the folder in the way
+        ours = set(_TABLES) | {"results.json", MANIFEST} | {f"diff_{s}.png" for s in stems} \
+            | {f"{s}{e}" for s in stems for e in (".exr", ".png", ".json")}
+        folders = sorted(n for n in os.listdir(out_dir) if n in ours and os.path.isdir(os.path.join(out_dir, n)))
+        if folders:
+            shown = ", ".join(f + "/" for f in folders[:6]) + (f" and {len(folders) - 6} more" * (len(folders) > 6))
+            raise OptionError(f"sweep: {out_dir!r} holds a folder named as a file this sweep writes ({shown}); "
+                              "--fresh removes a sweep's files, not folders: move or remove "
+                              f"{'it' if len(folders) == 1 else 'them'}, or choose another folder")
         held = None
         if os.path.isfile(manifest):
             try:
