@@ -2,7 +2,13 @@
 
 import os
 
+import nibabel as nib
+import numpy as np
+import pytest
+
 from rcq import cli
+from rcq.errors import SceneError
+from rcq.io.readers import read_scan
 from tests.conftest import scene_path
 
 
@@ -32,3 +38,25 @@ def test_sweep_refuses_a_folder_in_the_way_without_offering_fresh(tmp_path, caps
         assert "contact_sheet.png/" in err and "not folders" in err, err
         assert "pass --fresh" not in err, err
         assert sorted(os.listdir(out)) == ["contact_sheet.png"]  # no sweep.json left behind
+
+
+def test_a_5d_nifti_is_called_5d_with_its_shape(tmp_path):
+    """A user reads a NIfTI of shape (6, 5, 4, 1, 3) (nibabel's x, y, z then sizes 1 and 3 in its 4th and
+    5th axes, as a vector-valued file stores them). Before: refused as "is 4D (3 volumes of (6, 5, 4): a time
+    series, ...)", its real rank and its shape not said. Now: "is 5D, of shape (6, 5, 4, 1, 3)" with the 3
+    volumes (1 x 3 = 3) and the sizes (1, 3) of its axes beyond the third. A plain 4D file (6, 5, 4, 2) is
+    still called 4D. --volume 1 still reads [..., 0, 1]."""
+    a = np.arange(6 * 5 * 4 * 3, dtype=np.float32).reshape(6, 5, 4, 1, 3)
+    five = str(tmp_path / "five.nii")
+    nib.save(nib.Nifti1Image(a, np.eye(4)), five)
+    with pytest.raises(SceneError) as err:
+        read_scan(five)
+    msg = str(err.value)
+    assert "is 5D, of shape (6, 5, 4, 1, 3)" in msg and "3 volumes of (6, 5, 4)" in msg, msg
+    assert "sizes (1, 3)" in msg and "4D" not in msg, msg
+    # the volume --volume 1 picks is [..., 0, 1] (rcq holds (z, y, x)): unchanged by the message
+    assert np.array_equal(read_scan(five, volume=1).data, a[..., 0, 1].transpose(2, 1, 0))
+    four = str(tmp_path / "four.nii")
+    nib.save(nib.Nifti1Image(np.zeros((6, 5, 4, 2), np.float32), np.eye(4)), four)
+    with pytest.raises(SceneError, match=r"is 4D \(2 volumes of \(6, 5, 4\)"):
+        read_scan(four)

@@ -250,6 +250,19 @@ def _one_volume_hint(source: str, fmt: str, ndim: int) -> str:
             f"'one.{fmt}')")
 
 
+def _nifti_shape(source: str, fmt: str) -> tuple | None:
+    """A NIfTI (or Analyze) file's shape as its header gives it, every axis (nibabel's (x, y, z, t, ...));
+    None for another format or a header nibabel cannot read."""
+    if not fmt.startswith(("nii", "hdr", "img")) or not os.path.isfile(source):
+        return None
+    try:
+        import nibabel as nib
+
+        return tuple(int(n) for n in nib.load(source).shape)
+    except Exception:  # noqa: BLE001 (nibabel cannot read its header: the count alone is said)
+        return None
+
+
 def _volume_index(source: str, count: int, volume, shape, fmt: str = "nii") -> int:
     """The volume of a 4D scan (``count`` volumes of ``shape``) that ``volume`` picks: refused where none is
     given (of several) or it is out of range."""
@@ -257,8 +270,13 @@ def _volume_index(source: str, count: int, volume, shape, fmt: str = "nii") -> i
         if count == 1:
             return 0
         how = _one_volume_hint(source, fmt, 4)
-        raise SceneError(f"scan {source!r} is 4D ({count} volumes of {tuple(shape)}: a time series, or the "
-                         f"directions of a diffusion scan); rcq renders one 3D volume: pick one with --volume K, "
+        full = _nifti_shape(source, fmt)  # review112: a 5D NIfTI, (x, y, z, 1, 3), was called "4D"
+        if full is not None and len(full) > 4 and int(np.prod(full[3:])) == count:
+            what = (f"{len(full)}D, of shape {full} ({count} volumes of {tuple(shape)}: its axes beyond the third "
+                    f"are of sizes {full[3:]})")
+        else:
+            what = f"4D ({count} volumes of {tuple(shape)}: a time series, or the directions of a diffusion scan)"
+        raise SceneError(f"scan {source!r} is {what}; rcq renders one 3D volume: pick one with --volume K, "
                          f"K from 0 to {count - 1} (Python: read_scan(path, volume=K)), or extract one (e.g. "
                          f"{how})")
     if not isinstance(volume, (int, np.integer)) or isinstance(volume, bool) or not 0 <= volume < count:
