@@ -498,21 +498,37 @@ def _render_scan(args) -> int:
     if args.alpha and any(opts["background"]):
         raise OptionError("--alpha needs a black --background (the colour is un-premultiplied by the "
                          "opacity; a background seen through the volume would be counted as the volume's)")
+    if not args.orbit:  # (a turntable says a line per frame)
+        return _render_one_view(args, opts, raycast)
     prep = rs.prepare(args.scene, **opts)
     t0 = time.perf_counter()
-    if args.orbit:
-        res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps or 24, workers=args.workers,
-                              scheduler=args.scheduler, raycast=raycast, progress=_say(args), keep_frames=False)
-        # the median: with --workers each worker's first frame compiles too, and the mean of the later frames took
-        # them in (0.312 s shown against 0.03 to 0.04 s a frame in the progress lines, review58)
-        rest = sorted(res["seconds"][1:])
-        median = (rest[(len(rest) - 1) // 2] + rest[len(rest) // 2]) / 2 if rest else 0.0
-        later = f", later frames {median:.3f} s each (median; kernel reused)" if rest else ""
-        later += f"; {res['kept']} frames kept from an earlier run" if res.get("kept") else ""
-        print(f"rendered {args.orbit} views of {args.scene} in {time.perf_counter() - t0:.1f} s (first frame "
-              f"{res['seconds'][0]:.3f} s{later}{_spacing_taken(prep, args)}) -> {args.output}")
-        return 0
-    img = rs.render_scan(prep, args.output, alpha=args.alpha, raycast=raycast)
+    res = rs.render_orbit(prep, args.output, args.orbit, fps=args.fps or 24, workers=args.workers,
+                          scheduler=args.scheduler, raycast=raycast, progress=_say(args), keep_frames=False)
+    # the median: with --workers each worker's first frame compiles too, and the mean of the later frames took
+    # them in (0.312 s shown against 0.03 to 0.04 s a frame in the progress lines, review58)
+    rest = sorted(res["seconds"][1:])
+    median = (rest[(len(rest) - 1) // 2] + rest[len(rest) // 2]) / 2 if rest else 0.0
+    later = f", later frames {median:.3f} s each (median; kernel reused)" if rest else ""
+    later += f"; {res['kept']} frames kept from an earlier run" if res.get("kept") else ""
+    print(f"rendered {args.orbit} views of {args.scene} in {time.perf_counter() - t0:.1f} s (first frame "
+          f"{res['seconds'][0]:.3f} s{later}{_spacing_taken(prep, args)}) -> {args.output}")
+    return 0
+
+
+def _render_one_view(args, opts: dict, raycast) -> int:
+    """``rcq render SCAN -o out.png``: read, check, render, said as the project's long work is (review112: a
+    large scan's render said nothing until it was done): a bar at once where stderr is a terminal, and in a
+    log a line once it has run :data:`rcq.analysis.progress.LINE_EVERY` seconds; a quick render says nothing
+    more than before, and ``--quiet`` nothing."""
+    from rcq import scan as rs
+    from rcq.analysis import progress
+
+    with progress.bar(1, f"render {os.path.basename(os.path.normpath(args.scene))}",
+                      waiting=" (reading the scan, compiling the first frame's kernel and rendering it)") as bar:
+        prep = rs.prepare(args.scene, **opts)
+        t0 = time.perf_counter()
+        img = rs.render_scan(prep, args.output, alpha=args.alpha, raycast=raycast)
+        bar.update()
     h, w = img.shape[:2]
     print(f"rendered {args.scene} ({prep.info['preset']}, azimuth {prep.settings.azimuth:g}, elevation "
           f"{prep.settings.elevation:g}{_spacing_taken(prep, args)}) at {w}x{h} in {time.perf_counter() - t0:.3f} s "

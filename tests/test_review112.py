@@ -60,3 +60,51 @@ def test_a_5d_nifti_is_called_5d_with_its_shape(tmp_path):
     nib.save(nib.Nifti1Image(np.zeros((6, 5, 4, 2), np.float32), np.eye(4)), four)
     with pytest.raises(SceneError, match=r"is 4D \(2 volumes of \(6, 5, 4\)"):
         read_scan(four)
+
+
+def _small_scan(tmp_path) -> str:
+    z, y, x = np.mgrid[:12, :12, :12]
+    a = (1000 * np.exp(-((x - 6.0) ** 2 + (y - 6.0) ** 2 + (z - 6.0) ** 2) / 8)).astype(np.int16)
+    path = str(tmp_path / "blob.nii")
+    nib.save(nib.Nifti1Image(a, np.eye(4)), path)
+    return path
+
+
+def test_a_long_scan_render_says_a_line_while_it_works(tmp_path, capsys, monkeypatch):
+    """A user renders a large scan into a log (``rcq render big.nii -o v.png 2> log``, stderr not a
+    terminal). Before: nothing on stderr until it was done (a 200 MB 512x512x400 scan: 4 s here, more
+    with --res/--spp on a busy machine). Now: as rcq's other long work (sweep, study) in a log, a line once
+    the render has run LINE_EVERY seconds, naming the scan and what it is doing. Here LINE_EVERY is made
+    0.2 s and the render made to take 1.2 s (rs.render_scan wrapped with a sleep), so at least one line comes;
+    the image and stdout's line are as before."""
+    import time
+
+    from rcq import scan as rs
+    from rcq.analysis import progress
+
+    path = _small_scan(tmp_path)
+    real = rs.render_scan
+
+    def slow(*a, **k):
+        time.sleep(1.2)
+        return real(*a, **k)
+
+    monkeypatch.setattr(progress, "LINE_EVERY", 0.2)
+    monkeypatch.setattr(rs, "render_scan", slow)
+    out = str(tmp_path / "v.png")
+    assert cli.main(["render", path, "-o", out, "--res", "16"]) == 0
+    got = capsys.readouterr()
+    lines = [ln for ln in got.err.splitlines() if ln.startswith("rcq: render blob.nii: 0/1 renders, ")]
+    assert lines and "compiling the first frame's kernel" in lines[0], got.err
+    assert got.out.startswith(f"rendered {path} (") and os.path.isfile(out)
+
+
+def test_a_quick_scan_render_says_nothing_more(tmp_path, capsys):
+    """The same render without the sleep and at rcq's LINE_EVERY (20 s): stderr is empty, as before
+    review112 (a quick render's output in tests that read stderr is unchanged); --quiet the same."""
+    path = _small_scan(tmp_path)
+    for extra in ([], ["--quiet"]):
+        assert cli.main(["render", path, "-o", str(tmp_path / "q.png"), "--res", "16"] + extra) == 0
+        got = capsys.readouterr()
+        assert got.err == "", got.err
+        assert got.out.startswith(f"rendered {path} (")

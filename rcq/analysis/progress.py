@@ -46,7 +46,7 @@ def enabled() -> bool:
 
 
 class _Bar:
-    def __init__(self, total, desc, unit):
+    def __init__(self, total, desc, unit, waiting=" (working on the next)"):
         global _open
         from tqdm import tqdm
 
@@ -58,7 +58,7 @@ class _Bar:
         width = {"dynamic_ncols": True} if sized else {"ncols": 80, "nrows": 24}
         self._tqdm = tqdm(total=total, desc=desc, unit=unit, disable=not _enabled or _open > 0, file=sys.stderr,
                           leave=False, **width)
-        self._desc, self._unit, self._total = desc, unit, total
+        self._desc, self._unit, self._total, self._waiting = desc, unit, total, waiting
         self._lines = _lines and not _enabled and _open == 0
         self._t0 = self._last = _clock()
         self._done = 0
@@ -90,7 +90,7 @@ class _Bar:
         """The heartbeat: a line where none was said for LINE_EVERY seconds (a step still running)."""
         with self._lock:
             if self._lines and not self._closed and _clock() - self._last >= LINE_EVERY:
-                self._say(" (working on the next)")
+                self._say(self._waiting)
 
     def _heartbeat(self) -> None:
         # wakes every quarter of LINE_EVERY (real seconds); _beat decides by the clock
@@ -136,9 +136,10 @@ def closing():
             b.close()
 
 
-def bar(total: int | None, desc: str, unit: str = "render") -> _Bar:
-    """A tqdm bar (silent when bars are off or another is open); a context manager with ``update()``."""
-    return _Bar(total, desc, unit)
+def bar(total: int | None, desc: str, unit: str = "render", waiting: str = " (working on the next)") -> _Bar:
+    """A tqdm bar (silent when bars are off or another is open); a context manager with ``update()``.
+    ``waiting``: what the heartbeat line adds (a step still running)."""
+    return _Bar(total, desc, unit, waiting)
 
 
 @contextlib.contextmanager
