@@ -68,6 +68,58 @@ own (rcq.renderer.VolumeRenderer.backward).
 """
 
 
+# review113: the tangents each forward-mode derivative read (AD index -> (its pass number, whether a tangent was
+# set: not Dr.Jit's literal 0)), and the passes' count; an image rendered before a pass that read its parameters'
+# tangents, derived by a later dr.forward_to that finds them all cleared (the literal 0), was derived after Dr.Jit
+# cleared them
+_TANGENTS_READ: dict = {}
+_FORWARD_PASSES = [0]
+
+
+def _ad_key(v):
+    """The AD indices of a Dr.Jit value (a tensor's array, a nested array's components)."""
+    v = getattr(v, "array", v)
+    if dr.depth_v(v) > 1:
+        return tuple(_ad_key(c) for c in v)
+    return v.index_ad
+
+
+def _literal_zero(t) -> bool:
+    """Whether a tangent is Dr.Jit's literal 0 (what dr.grad gives where none was set, or once a traversal
+    cleared it); read from the variable's state, no kernel."""
+    t = getattr(t, "array", t)
+    if dr.depth_v(t) > 1:
+        return all(_literal_zero(c) for c in t)
+    return dr.width(t) == 0 or (t.state == dr.VarState.Literal and t[0] == 0)
+
+
+def _refuse_cleared_tangents(op, tangents) -> None:
+    """RcqError where ``dr.forward_to(img1)`` follows ``dr.forward_to(img0)`` for two images ``mi.render``
+    rendered from the same parameters before the first (review113: img1's derivative was 0 in every pixel,
+    silently; the first ``dr.forward_to`` (ADFlag.Default) clears the parameters' tangents; Mitsuba's
+    ``direct`` raises Dr.Jit's "outside of the current dr.isolate_grad() scope" there). Then records the
+    tangents this derivative reads."""
+    keys = [_ad_key(v) for v, _ in tangents]
+    set_now = [not _literal_zero(t) for _, t in tangents]
+    rendered = getattr(op, "_rcq_pass", None) if op is not None else None
+    if rendered is not None and not any(set_now):
+        earlier = [_TANGENTS_READ.get(k) for k in keys]
+        if any(e is not None and e[0] > rendered and e[1] for e in earlier):
+            raise RcqError(
+                "raycast: dr.forward_to of an image mi.render rendered, after an earlier dr.forward_to of another "
+                "image rendered from the same parameters: that first dr.forward_to cleared the parameters' "
+                "tangents (Dr.Jit's ADFlag.Default), so this image's derivative would be 0 in every pixel. "
+                "Derive the images in one call, dr.forward_to(img0, img1), or set the tangents again on the "
+                "parameters themselves (dr.set_grad(params[key], ...)) before this dr.forward_to, or pass "
+                "flags=dr.ADFlag.ClearNone to the first dr.forward_to")
+    _FORWARD_PASSES[0] += 1
+    for k, s in zip(keys, set_now, strict=True):
+        _TANGENTS_READ.pop(k, None)  # (re-inserted last: the dict in the order of the passes)
+        _TANGENTS_READ[k] = (_FORWARD_PASSES[0], s)
+    while len(_TANGENTS_READ) > 256:  # an optimisation's fresh variables, one a step: the oldest forgotten
+        del _TANGENTS_READ[next(iter(_TANGENTS_READ))]
+
+
 def _refuse_frozen(what: str) -> None:
     """RcqError where ``what`` (a render, a derivative) is called while ``dr.freeze`` records a function.
 
@@ -511,6 +563,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # walk read back before the march); a guess below the count derives the image again, counted (review97)
         with dr.resume_grad():
             tangents = [(v, dr.grad(v)) for v in R.gradient_inputs(scene).values()]
+            _refuse_cleared_tangents(op, tangents)
 
         def tangents_again():
             with dr.resume_grad():
@@ -749,6 +802,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                                      self.renderer.options, self._finals[0])
                 if op is not None:  # the image's shape: a forward-mode derivative of another film's is refused
                     op._rcq_shape = tuple(image.shape)
+                    op._rcq_pass = _FORWARD_PASSES[0]  # the forward passes before it (_refuse_cleared_tangents)
                 return image
             finally:
                 self._rendering.depth = 0
