@@ -338,22 +338,9 @@ def point_inside_shape(scene, shape, p, box_to_local: np.ndarray | None = None) 
     if box_to_local is not None:
         a = box_to_local[:3, :3] @ p + box_to_local[:3, 3]
         return bool(np.all((a > 0.0) & (a < 1.0)))
-    lo, hi = np.array(shape_bbox(shape).min, np.float64), np.array(shape_bbox(shape).max, np.float64)
-    if np.any(p <= lo) or np.any(p >= hi):
-        return False
-    ptr = mi.ShapePtr(shape)
-    # the point opaque: as a literal it made a new kernel for each point (each pose of a camera moving in a
-    # medium, each of its rays' origins: about 0.1 s a frame of compilation in a fly-through)
-    ray = mi.Ray3f(mi.Point3f(*(dr.opaque(mi.Float, float(c)) for c in p)),
-                   dr.normalize(mi.Vector3f(0.5773, 0.5774, 0.5775)))
-    for _ in range(256):
-        si = scene.ray_intersect(ray)
-        if not bool(si.is_valid()[0]):
-            return False
-        if bool((si.shape == ptr)[0]):
-            return bool((dr.dot(si.n, ray.d) > 0.0)[0])
-        ray = si.spawn_ray(ray.d)
-    return False
+    from rcq.volume.grid import point_inside
+
+    return point_inside(scene, shape, p)
 
 
 def camera_outside_medium_message(sensor, medium, shape, origin_only: bool = False) -> str:

@@ -412,15 +412,19 @@ def inside_out(scene, shape) -> bool:
     return bool((signs > 0).sum() > (signs < 0).sum())
 
 
-def _point_inside(scene, shape, p) -> bool:
-    """Whether the world point ``p`` is inside the closed, outward-facing ``shape`` (its bounding box, then the
-    first crossing of it along a ray from ``p``, leaving it: inside)."""
-    lo, hi = (np.array(shape_bbox(shape).min, np.float64), np.array(shape_bbox(shape).max, np.float64))
+def point_inside(scene, shape, p) -> bool:
+    """Whether the world point ``p`` lies inside the closed, outward-facing ``shape``: its bounding box, then
+    the first crossing of this shape along a ray from ``p`` (leaving it there: inside), the ray walked through
+    the scene's other surfaces (:func:`rcq.march.extent.point_inside_shape` adds the grid box's shortcut)."""
+    lo, hi = np.array(shape_bbox(shape).min, np.float64), np.array(shape_bbox(shape).max, np.float64)
     if np.any(p <= lo) or np.any(p >= hi):
         return False
     ptr = mi.ShapePtr(shape)
-    ray = mi.Ray3f(mi.Point3f(*(float(c) for c in p)), dr.normalize(mi.Vector3f(0.5773, 0.5774, 0.5775)))
-    for _ in range(64):
+    # the point opaque: as a literal it made a new kernel for each point (each pose of a camera moving in a
+    # medium, each of its rays' origins: about 0.1 s a frame of compilation in a fly-through)
+    ray = mi.Ray3f(mi.Point3f(*(dr.opaque(mi.Float, float(c)) for c in p)),
+                   dr.normalize(mi.Vector3f(0.5773, 0.5774, 0.5775)))
+    for _ in range(256):
         si = scene.ray_intersect(ray)
         if not bool(si.is_valid()[0]):
             return False
@@ -451,7 +455,7 @@ def hollow_of(scene, shape, shapes):
             continue
         olo, ohi = np.array(shape_bbox(o).min, np.float64), np.array(shape_bbox(o).max, np.float64)
         if np.all(olo <= lo) and np.all(ohi >= hi) and not inside_out(scene, o) \
-                and _point_inside(scene, o, 0.5 * (lo + hi)):
+                and point_inside(scene, o, 0.5 * (lo + hi)):
             return o
     return None
 
