@@ -12,16 +12,19 @@ from rcq.io.readers import read_scan
 from tests.conftest import scene_path
 
 
-def test_sweep_refuses_a_define_that_a_param_sweeps(tmp_path, capsys):
+def test_sweep_says_a_define_that_a_param_sweeps(tmp_path, capsys):
     """A user runs ``rcq sweep fog.xml --param f=1,2 -D f=100``. Before: the sweep rendered f=1 and f=2 and
-    the -D f=100 was dropped without a word (as ``--param`` given twice is refused, a name both fixed and
-    swept now is too). Now: exit 2, before any file is written, a line naming both flags with their values."""
+    the -D f=100 was dropped without a word. Now a warning line names both flags with their values and says the
+    --param values are used (said, not refused: a script that passes its base ``-D res=...`` to every sweep,
+    as tests/test_review20.py does, sweeps res as well)."""
     out = tmp_path / "sw"
     argv = ["sweep", scene_path("fog.xml"), "--param", "f=1,2", "-D", "f=100", "-D", "res=8", "-o", str(out)]
-    assert cli.main(argv) == 2
+    assert cli.main(argv) == 0
     err = capsys.readouterr().err
-    assert "-D f=100" in err and "--param f=1,2" in err, err
-    assert not out.exists()  # refused before the folder is claimed
+    assert "-D f=100" in err and "--param f=1,2" in err and "the -D one is not used" in err, err
+    argv = ["sweep", scene_path("fog.xml"), "--param", "f=1,2", "-D", "res=8", "-o", str(tmp_path / "quiet")]
+    assert cli.main(argv) == 0
+    assert "given both by" not in capsys.readouterr().err
 
 
 def test_sweep_refuses_a_folder_in_the_way_without_offering_fresh(tmp_path, capsys):

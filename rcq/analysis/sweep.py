@@ -65,6 +65,7 @@ import math
 import os
 import re
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -384,14 +385,13 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
     if twice:
         raise OptionError(f"sweep: --param {', '.join(map(repr, twice))} given more than once; give each "
                           "parameter once with all its values (name=v1,v2,...)")
-    # review112: -D f=100 with --param f=1,2 rendered f=1 and f=2, the -D dropped without a word
-    both = [n for n in names if n in (defines or {})]
-    if both:
-        n = both[0]
+    # review112: -D f=100 with --param f=1,2 rendered f=1 and f=2, the -D dropped without a word. Said, not
+    # refused: a script that passes its base -D res=... to every sweep (and this suite's tests) sweeps res too
+    for n in (n for n in names if n in (defines or {})):
         values = ",".join(str(v) for v in dict(params)[n])
-        raise OptionError(f"sweep: {n!r} is given both by -D {n}={defines[n]} (fixed) and by --param {n}={values} "
-                          f"(swept); the --param values would replace the -D one: drop -D {n}=... to sweep it, or "
-                          f"--param {n}=... to fix it")
+        warnings.warn(f"sweep: {n!r} is given both by -D {n}={defines[n]} (fixed) and by --param {n}={values} "
+                      f"(swept): every image takes its --param value, the -D one is not used (drop -D {n}=... to "
+                      f"silence this, or --param {n}=... to fix it)", stacklevel=2)
     for n, values in params:
         repeated = sorted({str(v) for v in values if list(values).count(v) > 1})
         if repeated:
