@@ -46,7 +46,13 @@ def _defines(pairs, flag: str = "-D") -> dict:
         k, sep, v = item.partition("=")
         if not sep or not k.strip():
             raise OptionError(f"{flag} expects name=value (got {item!r})")
-        out[k.strip()] = v.strip()
+        k, v = k.strip(), v.strip()
+        # review115: -D f=2 -D f=8 rendered f=8, the f=2 dropped without a word. Refused, as sweep refuses a
+        # --param given twice; the same value twice loses nothing and is taken
+        if k in out and out[k] != v:
+            raise OptionError(f"{flag} {k!r} given twice with different values ({k}={out[k]} and {k}={v}): "
+                              "give it once, with the value you mean")
+        out[k] = v
     return out
 
 
