@@ -392,6 +392,14 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
         warnings.warn(f"sweep: {n!r} is given both by -D {n}={defines[n]} (fixed) and by --param {n}={values} "
                       f"(swept): every image takes its --param value, the -D one is not used (drop -D {n}=... to "
                       f"silence this, or --param {n}=... to fix it)", stacklevel=2)
+    # review115: -D f=2 with --reference f=8 rendered the reference at f=8 and the images at f=2 without a word,
+    # where -D reads as fixed for every render. Said (as the --param case above), not refused: a reference that
+    # differs from the sweep's fixed settings is what --reference is for
+    for n in (n for n in (reference or {}) if n in (defines or {}) and str(reference[n]) != str(defines[n])):
+        warnings.warn(f"sweep: {n!r} is given both by -D {n}={defines[n]} (fixed) and by --reference "
+                      f"{n}={reference[n]}: the reference renders with {n}={reference[n]}, the sweep's images with "
+                      f"{n}={defines[n]} (give --reference {n}={defines[n]} for a reference at the images' {n})",
+                      stacklevel=2)
     for n, values in params:
         repeated = sorted({str(v) for v in values if list(values).count(v) > 1})
         if repeated:
