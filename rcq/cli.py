@@ -693,9 +693,16 @@ def cmd_render(args) -> int:
         dense = None
     if dense:
         _warn(dense)
-    t0 = time.perf_counter()
-    img = render(scene, integrator=integrator, spp=args.spp, sensor=index)
-    seconds = time.perf_counter() - t0
+    from rcq.analysis import progress
+
+    # review115: an XML scene's render said nothing until it was done; now as the scan's (review112): a bar
+    # where stderr is a terminal, a line in a log once it has run progress.LINE_EVERY seconds, quick: nothing
+    with progress.bar(1, f"render {os.path.basename(os.path.normpath(args.scene))}",
+                      waiting=" (compiling the kernel and rendering the image)") as bar:
+        t0 = time.perf_counter()
+        img = render(scene, integrator=integrator, spp=args.spp, sensor=index)
+        seconds = time.perf_counter() - t0
+        bar.update()
     h, w = img.shape[:2]
     if ext != ".exr":
         if io.is_xyz_film(sensor.film()):  # CIE X, Y, Z: the picture in sRGB, as the EXR's PNG

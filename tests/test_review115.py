@@ -50,3 +50,45 @@ def test_sweep_says_a_define_that_the_reference_changes(tmp_path, capsys):
             "-o", str(tmp_path / "same")]
     assert cli.main(argv) == 0
     assert "given both by" not in capsys.readouterr().err
+
+
+def test_a_long_xml_scene_render_says_a_line_while_it_works(tmp_path, capsys, monkeypatch):
+    """A user renders an XML scene into a log (``rcq render fog.xml -o f.png 2> log``, stderr not a terminal).
+    Before: nothing on stderr until it was done (the scan render has said a line since review112, the XML
+    scene's render did not). Now: a line once the render has run LINE_EVERY seconds, naming the scene and what
+    it is doing. Here LINE_EVERY is made 0.2 s and the render made to take 1.2 s (rcq.io.scene.render wrapped
+    with a sleep), so at least one line comes; the image and stdout's line are as before."""
+    import time
+
+    from rcq.analysis import progress
+    from rcq.io import scene as sc
+
+    real = sc.render
+
+    def slow(*a, **k):
+        time.sleep(1.2)
+        return real(*a, **k)
+
+    monkeypatch.setattr(progress, "LINE_EVERY", 0.2)
+    monkeypatch.setattr(sc, "render", slow)
+    out = str(tmp_path / "f.png")
+    assert cli.main(["render", scene_path("fog.xml"), "-D", "res=8", "-o", out]) == 0
+    got = capsys.readouterr()
+    lines = [ln for ln in got.err.splitlines() if ln.startswith("rcq: render fog.xml: 0/1 renders, ")]
+    assert lines and "compiling the kernel and rendering the image" in lines[0], got.err
+    assert got.out.startswith(f"rendered {scene_path('fog.xml')} at 8x8 in ") and os.path.isfile(out)
+    # --quiet: nothing, however long it takes
+    assert cli.main(["render", scene_path("fog.xml"), "-D", "res=8", "-o", out, "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_a_quick_xml_scene_render_says_nothing_more(tmp_path, capsys):
+    """The same render without the sleep and at rcq's LINE_EVERY (20 s): stderr is empty, as before review115
+    (a quick render's output in tests that read stderr is unchanged); --quiet the same. An EXR too."""
+    for extra in ([], ["--quiet"]):
+        for name in ("q.png", "q.exr"):
+            argv = ["render", scene_path("fog.xml"), "-D", "res=8", "-o", str(tmp_path / name)] + extra
+            assert cli.main(argv) == 0
+            got = capsys.readouterr()
+            assert got.err == "", got.err
+            assert got.out.startswith(f"rendered {scene_path('fog.xml')} at 8x8 in ")
