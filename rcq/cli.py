@@ -47,11 +47,12 @@ def _defines(pairs, flag: str = "-D") -> dict:
         if not sep or not k.strip():
             raise OptionError(f"{flag} expects name=value (got {item!r})")
         k, v = k.strip(), v.strip()
-        # review115: -D f=2 -D f=8 rendered f=8, the f=2 dropped without a word. Refused, as sweep refuses a
-        # --param given twice; the same value twice loses nothing and is taken
+        # review115: -D f=2 -D f=8 rendered f=8, the f=2 dropped without a word. Said, not refused: the last value
+        # wins, as a script that appends its user's -D to its own defaults expects (a compiler's -D, make's
+        # variables); the same value twice loses nothing and says nothing
         if k in out and out[k] != v:
-            raise OptionError(f"{flag} {k!r} given twice with different values ({k}={out[k]} and {k}={v}): "
-                              "give it once, with the value you mean")
+            _warn(f"{flag} {k!r} given twice with different values ({k}={out[k]} and {k}={v}): the last, {k}={v}, "
+                  "is used")
         out[k] = v
     return out
 

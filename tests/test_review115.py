@@ -7,26 +7,25 @@ from rcq import cli
 from tests.conftest import scene_path
 
 
-def test_a_define_given_twice_with_two_values_is_refused(tmp_path, capsys):
+def test_a_define_given_twice_with_two_values_is_said(tmp_path, capsys):
     """A user runs ``rcq render fog.xml -D f=2 -D f=8``. Before: the render ran with f=8 (the last value), the
-    f=2 dropped without a word. Now it is refused (exit 2, as sweep refuses a --param given twice) naming both
-    values, and no image is written. The same for --reference in a sweep. The same value twice (-D res=8 -D
-    res=8) loses nothing and still renders."""
+    f=2 dropped without a word. Now a warning line names both values and says the last is used (said, not
+    refused: a script that appends its user's -D to its own defaults expects the last to win), and the image is
+    written. The same for --reference in a sweep. The same value twice (-D res=8 -D res=8) says nothing."""
     out = tmp_path / "r.exr"
     argv = ["render", scene_path("fog.xml"), "-D", "res=8", "-D", "f=2", "-D", "f=8", "-o", str(out)]
-    assert cli.main(argv) == 2
+    assert cli.main(argv) == 0
     err = capsys.readouterr().err
-    assert "'f' given twice" in err and "f=2" in err and "f=8" in err, err
-    assert not out.exists()
-    argv = ["sweep", scene_path("fog.xml"), "--param", "res=8", "--reference", "f=2", "--reference", "f=3",
-            "-o", str(tmp_path / "sw")]
-    assert cli.main(argv) == 2
+    assert "'f' given twice" in err and "f=2" in err and "the last, f=8, is used" in err, err
+    assert out.exists()
+    argv = ["sweep", scene_path("fog.xml"), "--param", "f=1", "-D", "res=8", "--reference", "f=2", "--reference",
+            "f=3", "-o", str(tmp_path / "sw")]
+    assert cli.main(argv) == 0
     err = capsys.readouterr().err
-    assert "--reference 'f' given twice" in err and "f=2" in err and "f=3" in err, err
-    assert not os.path.exists(tmp_path / "sw" / "reference.exr")
+    assert "--reference 'f' given twice" in err and "the last, f=3, is used" in err, err
     argv = ["render", scene_path("fog.xml"), "-D", "res=8", "-D", "res=8", "-o", str(out), "--quiet"]
     assert cli.main(argv) == 0
-    assert out.exists()
+    assert "given twice" not in capsys.readouterr().err
 
 
 def test_sweep_says_a_define_that_the_reference_changes(tmp_path, capsys):
