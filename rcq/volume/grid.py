@@ -20,6 +20,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.backend import device_array
 from rcq.errors import SceneError
 from rcq.io.volfile import channels_equal
 from rcq.volume.placement import _aligned, grid_to_local
@@ -396,7 +397,11 @@ def inside_out(scene, shape) -> bool:
     lo, hi = np.array(box.min, np.float64), np.array(box.max, np.float64)
     radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
     origin = 0.5 * (lo + hi) - 2.0 * radius * dirs
-    ray = mi.Ray3f(mi.Point3f(*origin.T.astype(np.float32)), mi.Vector3f(*dirs.T.astype(np.float32)))
+    # each coordinate from an aligned copy (review114): a NumPy row, mapped by Dr.Jit's LLVM backend where NumPy
+    # put it, made the probe's two kernels ``align 1`` or ``align 64`` loads (another hash) by its address
+    o32, d32 = origin.astype(np.float32), dirs.astype(np.float32)
+    ray = mi.Ray3f(mi.Point3f(*(device_array(mi.Float, o32[:, k]) for k in range(3))),
+                   mi.Vector3f(*(device_array(mi.Float, d32[:, k]) for k in range(3))))
     ptr = mi.ShapePtr(shape)
     sign = mi.Float(0.0)  # d . n at the first hit of this shape (0: not hit)
     live = mi.Bool(True)
