@@ -72,13 +72,8 @@ def aabb_hits(grids, o: np.ndarray, d: np.ndarray) -> np.ndarray:
     corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
     for g in grids:
         world = corners @ np.linalg.inv(np.asarray(g.to_local, dtype=np.float64)).T
-        lo, hi = world[:, :3].min(axis=0), world[:, :3].max(axis=0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            a, b = (lo - o) / d, (hi - o) / d
-        inside = (o >= lo) & (o <= hi)
-        t_lo = np.where(d == 0, np.where(inside, -np.inf, np.inf), np.minimum(a, b)).max(axis=1)
-        t_hi = np.where(d == 0, np.where(inside, np.inf, -np.inf), np.maximum(a, b)).min(axis=1)
-        hit |= t_hi >= np.maximum(t_lo, 0.0)
+        t0, t1 = slab_chords(o, d, world[:, :3].min(axis=0), world[:, :3].max(axis=0))
+        hit |= t1 >= t0
     return hit
 
 
