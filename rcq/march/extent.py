@@ -94,9 +94,20 @@ def exact_hits(scene) -> list:
     ``offset_p`` (``(1 + max|p|) 1500 2^{-24}`` along the normal, ``include/mitsuba/render/interaction.h``: 1.6e-4
     at the origin, 0.089 at 1e3, 0.89 at 1e4), so that a sphere's exit from its spawned ray was 0.089 short at
     1e3. The shape's own surface, intersected with the camera ray in float64, has neither."""
+    from rcq.volume.grid import rim_disks
+
     out = []
-    for sh in scene.shapes():
-        if not sh.is_medium_transition():
+    shapes = [sh for sh in scene.shapes() if sh.is_medium_transition()]
+    disks = [sh for sh in shapes if sh.class_name() == "Disk"]
+    grouped = set()  # the capped cylinders and their caps: one "capped" refiner each (review161)
+    for tube in (sh for sh in shapes if sh.class_name() == "Cylinder"):
+        caps = rim_disks(tube, disks) if disks else [None, None]
+        if None in caps or caps[0].ptr == caps[1].ptr:
+            continue
+        out.append((mi.ShapePtr(tube), "capped", _capped_data(tube, caps)))
+        grouped |= {tube.ptr, caps[0].ptr, caps[1].ptr}
+    for sh in shapes:
+        if sh.ptr in grouped:
             continue
         ptr = mi.ShapePtr(sh)
         name = sh.class_name()
@@ -121,6 +132,21 @@ def exact_hits(scene) -> list:
     return out
 
 
+def _capped_data(tube, caps):
+    """A capped cylinder's ``"capped"`` refiner data (:func:`exact_hits`): the three shapes' pointers, the float64
+    inverse of the tube's float32 ``to_world`` and each cap's plane (its float32 ``to_world``'s origin and the cross
+    product of its first two columns, turned away from the tube's centre)."""
+    M = np.array(mi.traverse(tube)["to_world"].matrix, np.float32).reshape(4, 4).astype(np.float64)
+    centre = M[:3, :3] @ [0.0, 0.0, 0.5] + M[:3, 3]
+    planes = []
+    for cap in caps:
+        D = np.array(mi.traverse(cap)["to_world"].matrix, np.float32).reshape(4, 4).astype(np.float64)
+        c, n = D[:3, 3], np.cross(D[:3, 0], D[:3, 1])
+        n = n if np.dot(n, c - centre) > 0.0 else -n
+        planes.append((c, n / np.linalg.norm(n)))
+    return [mi.ShapePtr(tube)] + [mi.ShapePtr(c) for c in caps], np.linalg.inv(M), planes
+
+
 def _rays64(o, d, refiners):
     """The rays' float32 origins and directions as float64 arrays (None without ``refiners``)."""
     if refiners is None:
@@ -135,9 +161,10 @@ SPAWN_ULPS = 16.0
 
 
 def _exact(refiners, si, o64, d64, t_hit, ray, t_last):
-    """``(t, ray, t_ray, moved)``: the hit's ``t`` (``t_hit``, float32, inf where no hit; with ``refiners`` its
+    """``(t, ray, t_ray, moved, far)``: the hit's ``t`` (``t_hit``, float32, inf where no hit; with ``refiners`` its
     float64 :func:`exact_t`), the ray the walk goes on with, the camera ray's ``t`` of that ray's origin (float32),
-    and where that ray was spawned off the float64 point (False without ``refiners``).
+    where that ray was spawned off the float64 point (False without ``refiners``), and :func:`exact_t`'s ``far``
+    (None without ``refiners``).
 
     Mitsuba's ``si.spawn_ray`` starts the next ray ``(1 + max|p|) 1500 2^-24`` off the surface along its normal
     (``Interaction::offset_p``): 0.089 at 1e3, 0.89 at 1e4 from the origin, where a turned cube of width 1.1
@@ -155,8 +182,8 @@ def _exact(refiners, si, o64, d64, t_hit, ray, t_last):
     offset, 16 float32 ulps of the coordinates."""
     nxt = si.spawn_ray(ray.d)
     if refiners is None:
-        return t_hit, nxt, t_hit, mi.Bool(False)
-    t, found, n = exact_t(refiners, si, o64, d64, t_hit, si.is_valid())
+        return t_hit, nxt, t_hit, mi.Bool(False), None
+    t, found, n, far = exact_t(refiners, si, o64, d64, t_hit, si.is_valid())
     F64 = type(t)
     p = [dr.fma(d64[i], t, o64[i]) for i in range(3)]
     big = dr.maximum(dr.maximum(dr.abs(p[0]), dr.abs(p[1])), dr.abs(p[2]))
@@ -166,16 +193,70 @@ def _exact(refiners, si, o64, d64, t_hit, ray, t_last):
     o_new = mi.Point3f(*(mi.Float(dr.fma(mag, n[i], p[i])) for i in range(3)))
     nxt.o = dr.select(moved, o_new, nxt.o)
     t_ray = dr.select(moved, mi.Float(dr.fma(mag, cos, t)), t_hit)
-    return t, nxt, t_ray, moved
+    return t, nxt, t_ray, moved, far
 
 
-def skipped_exit(inside, valid, spawned_off):
+def skipped_exit(inside, valid, spawned_off, far=None):
     """Where a walk in a medium (``inside``) lost its exit: the ray spawned off the last float64 hit
     (``spawned_off``, :func:`_exact`'s ``moved``) meets no surface (``~valid``), which the ray from inside a closed
     shape cannot do unless the shape's exit lay between that hit and the spawned origin (a chord shorter than
     :data:`SPAWN_ULPS` float32 ulps of the coordinates). The walks end the piece at the last hit there (review152;
-    before, the piece ran on to the medium's box)."""
-    return inside & ~valid & spawned_off
+    before, the piece ran on to the medium's box), or at the convex solid's exit ``far`` where the last hit knew it
+    (:func:`lost_exit_end`; review161: a capped cylinder's rim chord at 1e4, or a ray whose spawned origin, rounded
+    to float32 outside the tube's wall at 3e4, met the wall entering again and was spawned past the exit by
+    Mitsuba's offset)."""
+    if far is None:
+        return inside & ~valid & spawned_off
+    return inside & ~valid & (spawned_off | (far > -dr.inf))
+
+
+def lost_exit_end(last, far):
+    """Where :func:`skipped_exit`'s piece ends: the convex solid's exit ``far`` where known (not before the last
+    hit: a ray that misses the solid in float64 gets an empty piece there), else the last hit ``last``."""
+    if far is None:
+        return last
+    return dr.select(far > -dr.inf, dr.maximum(far, last), last)
+
+
+def _crossing_state(refiners, Ft, width):
+    """The walks' state for :func:`skipped_exit`'s ``far`` and :func:`crossed_again`: the last convex solid's exit
+    (-inf: none known), the last hit's shape and whether it entered (constants without ``refiners``: Mitsuba's own
+    walk, volpath's, has neither)."""
+    return Ft(-dr.inf), dr.zeros(mi.ShapePtr, width), mi.Bool(False)
+
+
+def _crossing_next(live, far, far_hit, last_shape, si, last_in, hit_in):
+    """:func:`_crossing_state` after a hit (``far_hit``: :func:`_exact`'s ``far``, None without refiners)."""
+    if far_hit is None:
+        return far, last_shape, last_in
+    return (dr.select(live, far_hit, far), dr.select(live, si.shape, last_shape),
+            dr.select(live, hit_in, last_in))
+
+
+def _lost_crossings(refiners, table, si, d, valid, current, last_shape, last_in):
+    """``(entering, lost_exit, lost_entry)`` of a walk's hit in medium ``current`` (an index, -1: none) by
+    :func:`crossed_again`: ``lost_exit`` where the hit enters the shape it entered last while the walk is in a
+    medium (the piece ends at the last hit), ``lost_entry`` where it leaves the shape it left last, into no medium,
+    and that shape's interior is one of the walk's media (a piece of it from the last hit to here). Both False
+    without ``refiners`` (volpath's walk)."""
+    if refiners is None:
+        return mi.Bool(False), mi.Bool(False), mi.Bool(False)
+    hit_in, again = crossed_again(si, d, valid, last_shape, last_in)
+    lost_exit = again & hit_in & (current >= 0)
+    lost_entry = again & ~hit_in & (current < 0) & (next_medium(table, si, -d, current) >= 0)
+    return hit_in, lost_exit, lost_entry
+
+
+def crossed_again(si, d, valid, last_shape, last_entering):
+    """``(entering, again)``: whether each hit enters its shape (``d . n < 0``, :func:`next_medium`'s rule) and where
+    it crosses the same shape as the walk's last hit, the same way (``last_shape``, ``last_entering``: the last
+    hit's). A closed shape is entered and left in turn, so a second entry means its exit between the two hits was
+    lost (the ray spawned past it: a chord shorter than the spawn offset, :func:`skipped_exit`), and a second exit
+    a lost re-entry (a gap as short). A non-convex mesh (a U, a torus) then ran on over the gap to its next exit
+    (review152's note; review161): the walks end the piece at the last hit and start the next at this one, or give
+    the gap's far side back, from the last hit to this one."""
+    entering = dr.dot(si.n, d) < 0.0
+    return entering, valid & (si.shape == last_shape) & (entering == last_entering)
 
 
 def exact_t(refiners, si, o64, d64, t_est, valid):
@@ -193,12 +274,17 @@ def exact_t(refiners, si, o64, d64, t_est, valid):
     test hits) takes the foot of the centre, entry and exit alike: an empty piece. Other hits: ``t_est`` (as
     float64).
 
-    Returns ``(t, found, normal)``: ``found`` where ``t`` is the float64 one of a point on the surface (not at a
+    A capped cylinder (its tube and two caps, :func:`exact_hits`' ``"capped"``) is one convex solid: every hit of
+    it takes the camera ray's float64 interval inside the solid (:func:`_capped_t`; review161).
+
+    Returns ``(t, found, normal, far)``: ``found`` where ``t`` is the float64 one of a point on the surface (not at a
     tangent), ``normal`` the surface's unit normal there (either orientation; float64), from which
-    :func:`_exact` spawns the walk's next ray."""
+    :func:`_exact` spawns the walk's next ray; ``far`` the camera ray's float64 exit from the convex solid hit (a
+    sphere, a capped cylinder; at or before ``t`` where the float64 ray misses it), -inf for other hits."""
     F64 = type(o64[0])
     t = F64(t_est)
     found = mi.Bool(False)
+    far = F64(-dr.inf)
     normal = [F64(0.0), F64(0.0), F64(0.0)]
     tol = 1e-3 * (1.0 + dr.abs(t) + dr.maximum(dr.maximum(dr.abs(o64[0]), dr.abs(o64[1])), dr.abs(o64[2])))
 
@@ -209,7 +295,11 @@ def exact_t(refiners, si, o64, d64, t_est, valid):
         here = valid & (si.shape == ptr)
         in_face = mi.Bool(True)  # (a disk's and a sphere's point is on the surface)
         tangent = mi.Bool(False)
-        if kind == "mesh":
+        exit_t = None  # a convex solid's exit along the camera ray
+        if kind == "capped":
+            here = valid & ((si.shape == data[0][0]) | (si.shape == data[0][1]) | (si.shape == data[0][2]))
+            t_new, tangent, n, exit_t = _capped_t(data, si, o64, d64)
+        elif kind == "mesh":
             fi = data.face_indices(si.prim_index, here)
             v = [data.vertex_position(fi[k], here) for k in range(3)]
             p0 = [F64(v[0][i]) for i in range(3)]
@@ -283,12 +373,72 @@ def exact_t(refiners, si, o64, d64, t_est, valid):
             # offset, inwards from the entry, so that the walk meets the exit
             tangent = disc < 0.0
             n = [oc[i] + t_new * d64[i] for i in range(3)]  # the hit's radius vector
+            exit_t = foot + dr.maximum(r1, r2)
         good = here & in_face & dr.isfinite(t_new) & (dr.abs(t_new - t) <= tol)
+        if exit_t is not None:
+            far = dr.select(good, exit_t, far)
         t = dr.select(good, t_new, t)
         found |= good & ~tangent
         inv = dr.rsqrt(dot(n, n))
         normal = [dr.select(good, n[i] * inv, normal[i]) for i in range(3)]
-    return t, found, normal
+    return t, found, normal, far
+
+
+def _capped_t(data, si, o64, d64):
+    r"""``(t, empty, normal, exit)`` of a hit ``si`` on a capped cylinder (:func:`exact_hits`' ``"capped"``: the tube
+    and its two caps, one convex solid): the camera ray's float64 interval inside it, the wall's
+    :math:`x^2 + y^2 \le 1` in the frame of the tube's float32 ``to_world`` (its roots solved from the axis's foot,
+    as :func:`exact_t`'s cylinder) met with the half-spaces behind the caps' planes; its entry where Mitsuba's hit
+    enters (:math:`d\cdot n < 0`), else its exit, with the normal of the face that bounds it there.
+
+    The walk's next ray is spawned off the float64 point along the normal (:func:`_exact`): at a grazing entry into
+    the wall that moves it off the camera ray's line by about the offset (9.5e-3 at 1e4), and it can leave through a
+    cap where the camera ray leaves through the wall (or the reverse). Each surface's own refiner took the cap's
+    plane on the camera ray, whose point there lay outside the rim: 73 of 13823 rays of review157's tube at 1e4
+    came out over 1e-3 long (review157). The solid's interval has no faces to mistake. ``empty``: the camera ray
+    misses the solid in float64 (a ray grazing it that Mitsuba's float32 test hits): its entry is then at or after
+    its exit, an empty piece (as :func:`exact_t`'s tangent sphere)."""
+    F64 = type(o64[0])
+    ptrs, inv_m, planes = data
+    inv = [[dr.opaque(F64, float(inv_m[i, j])) for j in range(4)] for i in range(3)]
+    a = [inv[i][0] * o64[0] + inv[i][1] * o64[1] + inv[i][2] * o64[2] + inv[i][3] for i in range(2)]
+    b = [inv[i][0] * d64[0] + inv[i][1] * d64[1] + inv[i][2] * d64[2] for i in range(2)]
+    A = b[0] * b[0] + b[1] * b[1]
+    foot = -(a[0] * b[0] + a[1] * b[1]) / A
+    px, py = a[0] + foot * b[0], a[1] + foot * b[1]
+    B = 2.0 * (px * b[0] + py * b[1])
+    C = px * px + py * py - 1.0
+    disc = B * B - 4.0 * A * C
+    sq = dr.sqrt(dr.maximum(disc, 0.0))
+    q = -0.5 * (B + dr.select(B >= 0.0, sq, -sq))
+    r1 = q / A
+    r2 = dr.select((q != 0.0) & (disc >= 0.0), C / q, r1)  # (no real root: both at the foot)
+    t0 = foot + dr.minimum(r1, r2)
+    t1 = foot + dr.maximum(r1, r2)
+    along = A <= 0.0  # (a ray along the axis: inside the wall everywhere or nowhere)
+    ring = a[0] * a[0] + a[1] * a[1] <= 1.0
+    t0 = dr.select(along, dr.select(ring, -dr.inf, dr.inf), t0)
+    t1 = dr.select(along, dr.select(ring, dr.inf, -dr.inf), t1)
+    face0, face1 = mi.Int32(0), mi.Int32(0)  # 0: the wall, k + 1: cap k
+    for k, (c, n) in enumerate(planes):
+        nk = [dr.opaque(F64, float(x)) for x in n]
+        s0 = nk[0] * (o64[0] - float(c[0])) + nk[1] * (o64[1] - float(c[1])) + nk[2] * (o64[2] - float(c[2]))
+        sd = nk[0] * d64[0] + nk[1] * d64[1] + nk[2] * d64[2]
+        tp = -s0 / sd
+        later = (sd < 0.0) & (tp > t0)
+        sooner = (sd > 0.0) & (tp < t1)
+        t0 = dr.select(later, tp, t0)
+        t1 = dr.select(sooner, tp, t1)
+        face0 = dr.select(later, k + 1, face0)
+        face1 = dr.select(sooner, k + 1, face1)
+    entering = (si.n[0] * d64[0] + si.n[1] * d64[1] + si.n[2] * d64[2]) < 0.0
+    t = dr.select(entering, t0, t1)
+    face = dr.select(entering, face0, face1)
+    lx, ly = dr.fma(b[0], t, a[0]), dr.fma(b[1], t, a[1])
+    normal = [inv[0][k] * lx + inv[1][k] * ly for k in range(3)]  # the wall's: the inverse transpose of (x, y, 0)
+    for k, (_, n) in enumerate(planes):
+        normal = [dr.select(face == k + 1, dr.opaque(F64, float(n[i])), normal[i]) for i in range(3)]
+    return t, (disc < 0.0) | ~(t0 < t1), normal, t1
 
 
 @dr.syntax
@@ -311,33 +461,42 @@ def _walk(scene, table, o, d, maxt, active, inside0, k_max: int, refiners=None):
     start = Ft(0.0)  # where the current inside piece began
     last = Ft(-dr.inf)  # the last hit's t
     off = mi.Bool(False)  # whether the ray was spawned off the last hit's float64 point (skipped_exit)
+    far, last_shape, last_in = _crossing_state(refiners, Ft, width)
     ray = mi.Ray3f(o, d)
     t_acc = mi.Float(0.0)
     clip = mi.Float(maxt)  # the camera ray's maxt, until its first surface (volpath: spawned rays have none)
     live = mi.Bool(active)
     while dr.hint(live, label="rcq_medium_walk"):
         si = scene.ray_intersect(ray, live)
-        t_hit = dr.select(si.is_valid(), t_acc + si.t, dr.inf)
-        after = next_medium(table, si, ray.d, dr.select(inside, mi.Int32(0), mi.Int32(-1))) == 0
+        valid = si.is_valid()
+        t_hit = dr.select(valid, t_acc + si.t, dr.inf)
+        current = dr.select(inside, mi.Int32(0), mi.Int32(-1))
+        after = next_medium(table, si, ray.d, current) == 0
         entering = after & ~inside
         leaving = inside & ~after
+        # a crossing lost between the last hit and this one (crossed_again; review161): the piece ends at the
+        # last hit (an exit lost), or one from the last hit to here (a re-entry lost into this medium)
+        hit_in, lost_out, lost_in = _lost_crossings(refiners, table, si, ray.d, valid, current, last_shape, last_in)
         # A piece ends where the ray leaves the medium, or at maxt (first segment only) / infinity.
-        ends = inside & (leaving | (t_hit >= clip) | ~si.is_valid())
-        t_exact, spawned, t_spawned, moved = _exact(refiners, si, o64, d64, t_hit, ray, last)
+        ends = (inside & (leaving | (t_hit >= clip) | ~valid)) | lost_out | lost_in
+        t_exact, spawned, t_spawned, moved, far_hit = _exact(refiners, si, o64, d64, t_hit, ray, last)
         t_end = dr.select(t_hit < clip, t_exact, Ft(clip))
-        t_end = dr.select(skipped_exit(inside, si.is_valid(), off), last, t_end)
+        t_end = dr.select(skipped_exit(inside, valid, off, far), lost_exit_end(last, far), t_end)
+        t_end = dr.select(lost_out, last, t_end)
+        t_start = dr.select(lost_in, last, start)
         for k in range(k_max):
             here = ends & (count == k)
-            t_in[k] = dr.select(here, start, t_in[k])
+            t_in[k] = dr.select(here, t_start, t_in[k])
             t_out[k] = dr.select(here, t_end, t_out[k])
         count = dr.select(ends, count + 1, count)
-        start = dr.select(entering, t_exact, start)
+        start = dr.select(entering | lost_out, t_exact, start)
         inside = after
-        live &= si.is_valid() & (t_hit < clip)
+        live &= valid & (t_hit < clip)
         clip = dr.select(live, dr.inf, clip)
         t_acc = dr.select(live, t_spawned, t_acc)
         last = dr.select(live, t_exact, last)
         off = dr.select(live, moved, off)
+        far, last_shape, last_in = _crossing_next(live, far, far_hit, last_shape, si, last_in, hit_in)
         ray = dr.select(live, spawned, ray)
     return t_in, t_out, count
 
@@ -541,6 +700,7 @@ def _walk_media(scene, table, o, d, maxt, active, start, k_max: int, refiners=No
     begin = Ft(0.0)  # where the current piece began
     last = Ft(-dr.inf)  # the last hit's t
     off = mi.Bool(False)  # whether the ray was spawned off the last hit's float64 point (skipped_exit)
+    far, last_shape, last_in = _crossing_state(refiners, Ft, width)
     ray = mi.Ray3f(o, d)
     t_acc = mi.Float(0.0)
     clip = mi.Float(maxt)  # the camera ray's maxt, until its first surface (volpath: spawned rays have none)
@@ -551,23 +711,29 @@ def _walk_media(scene, table, o, d, maxt, active, start, k_max: int, refiners=No
         t_hit = dr.select(valid, t_acc + si.t, dr.inf)
         nxt = next_medium(table, si, ray.d, current)
         past = (t_hit >= clip) | ~valid
-        ends = (current >= 0) & ((nxt != current) | past)
-        t_exact, spawned, t_spawned, moved = _exact(refiners, si, o64, d64, t_hit, ray, last)
+        # a crossing lost since the last hit (_lost_crossings; review161)
+        hit_in, lost_out, lost_in = _lost_crossings(refiners, table, si, ray.d, valid, current, last_shape, last_in)
+        ends = ((current >= 0) & ((nxt != current) | past | lost_out)) | lost_in
+        t_exact, spawned, t_spawned, moved, far_hit = _exact(refiners, si, o64, d64, t_hit, ray, last)
         t_end = dr.select(t_hit < clip, t_exact, Ft(clip))
-        t_end = dr.select(skipped_exit(current >= 0, valid, off), last, t_end)
+        t_end = dr.select(skipped_exit(current >= 0, valid, off, far), lost_exit_end(last, far), t_end)
+        t_end = dr.select(lost_out, last, t_end)
+        t_begin = dr.select(lost_in, last, begin)
+        medium = dr.select(lost_in, next_medium(table, si, -ray.d, current), current)
         for k in range(k_max):
             here = ends & (count == k)
-            t_in[k] = dr.select(here, begin, t_in[k])
+            t_in[k] = dr.select(here, t_begin, t_in[k])
             t_out[k] = dr.select(here, t_end, t_out[k])
-            which[k] = dr.select(here, current, which[k])
+            which[k] = dr.select(here, medium, which[k])
         count = dr.select(ends, count + 1, count)
-        begin = dr.select(nxt != current, t_exact, begin)
+        begin = dr.select((nxt != current) | lost_out, t_exact, begin)
         current = nxt
         live &= valid & (t_hit < clip)
         clip = dr.select(live, dr.inf, clip)
         t_acc = dr.select(live, t_spawned, t_acc)
         last = dr.select(live, t_exact, last)
         off = dr.select(live, moved, off)
+        far, last_shape, last_in = _crossing_next(live, far, far_hit, last_shape, si, last_in, hit_in)
         ray = dr.select(live, spawned, ray)
     return t_in, t_out, which, count
 

@@ -78,7 +78,19 @@ import numpy as np
 
 from rcq.errors import OptionError
 from rcq.march import segments
-from rcq.march.extent import _exact, _rays64, exact_hits, medium_box, next_medium, skipped_exit, transition_table
+from rcq.march.extent import (
+    _crossing_next,
+    _crossing_state,
+    _exact,
+    _lost_crossings,
+    _rays64,
+    exact_hits,
+    lost_exit_end,
+    medium_box,
+    next_medium,
+    skipped_exit,
+    transition_table,
+)
 from rcq.march.intervals import unit_box_interval
 from rcq.optics.phase import hg, opaque
 from rcq.volume.grid import Grid
@@ -277,28 +289,34 @@ def shape_shadow_transmittance(grid: Grid, exit: ShapeExit, x, w, t_max, dt, M, 
     start = Ft(0.0)
     last = Ft(-dr.inf)  # the last hit's t (float64 with refiners)
     off = mi.Bool(False)  # whether the ray was spawned off the last hit's float64 point (skipped_exit)
+    far, last_shape, last_in = _crossing_state(refiners, Ft, dr.width(ray.o))
     inside = mi.Bool(True)
     live = hi > lo
     while dr.hint(live, label="rcq_shadow_walk"):
         si = scene.ray_intersect(ray, live)
         valid = si.is_valid()
         t_hit = dr.select(valid, t_acc + si.t, dr.inf)
-        after = next_medium(table, si, ray.d, dr.select(inside, mi.Int32(0), mi.Int32(-1))) == 0
+        current = dr.select(inside, mi.Int32(0), mi.Int32(-1))
+        after = next_medium(table, si, ray.d, current) == 0
         entering = after & ~inside
         leaving = inside & ~after
-        t_exact, spawned, t_spawned, moved = _exact(refiners, si, o64, d64, t_hit, ray, last)
-        ends = live & inside & (leaving | (t_exact >= hi) | ~valid)
-        p0 = dr.maximum(start, lo)
-        p1 = dr.minimum(dr.select(skipped_exit(inside, valid, off), last, t_exact), hi)
+        # a crossing lost since the last hit (rcq.march.extent._lost_crossings; review161)
+        hit_in, lost_out, lost_in = _lost_crossings(refiners, table, si, ray.d, valid, current, last_shape, last_in)
+        t_exact, spawned, t_spawned, moved, far_hit = _exact(refiners, si, o64, d64, t_hit, ray, last)
+        ends = live & ((inside & (leaving | (t_exact >= hi) | ~valid)) | lost_out | lost_in)
+        p0 = dr.maximum(dr.select(lost_in, last, start), lo)
+        p1 = dr.select(skipped_exit(inside, valid, off, far), lost_exit_end(last, far), t_exact)
+        p1 = dr.minimum(dr.select(lost_out, last, p1), hi)
         piece = ends & (p1 > p0)
         tau = _add_depth(tau, _piece_depth(lookup, a, b, mi.Float(p0), mi.Float(p1), dt, sigma_scale, piece, weight,
                                            tangent))
-        start = dr.select(entering, t_exact, start)
+        start = dr.select(entering | lost_out, t_exact, start)
         inside = after
         live &= valid & (t_exact < hi)
         t_acc = dr.select(live, t_spawned, t_acc)
         last = dr.select(live, t_exact, last)
         off = dr.select(live, moved, off)
+        far, last_shape, last_in = _crossing_next(live, far, far_hit, last_shape, si, last_in, hit_in)
         ray = dr.select(live, spawned, ray)
     return _transmittance(tau)
 
@@ -390,27 +408,34 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO):
     begin = Ft(0.0)  # where the current medium's piece began
     last = Ft(-dr.inf)  # the last hit's t
     off = mi.Bool(False)  # whether the ray was spawned off the last hit's float64 point (skipped_exit)
+    far, last_shape, last_in = _crossing_state(refiners, Ft, width)
     current = dr.full(mi.Int32, exit.index, width)
     live = dr.full(mi.Bool, True, width) & (t_max > 0.0)
     while dr.hint(live, label="rcq_media_shadow_walk"):
         si = scene.ray_intersect(ray, live)
         valid = si.is_valid()
         t_hit = dr.select(valid, t_acc + si.t, dr.inf)
-        t_exact, spawned, t_spawned, moved = _exact(refiners, si, o64, d64, t_hit, ray, last)
+        t_exact, spawned, t_spawned, moved, far_hit = _exact(refiners, si, o64, d64, t_hit, ray, last)
         nxt = next_medium(table, si, ray.d, current)
-        ends = live & (current >= 0) & ((nxt != current) | (t_exact >= t_max) | ~valid)
-        t_end = dr.minimum(dr.select(skipped_exit(current >= 0, valid, off), last, t_exact), t_max)
+        # a crossing lost since the last hit (rcq.march.extent._lost_crossings; review161)
+        hit_in, lost_out, lost_in = _lost_crossings(refiners, table, si, ray.d, valid, current, last_shape, last_in)
+        ends = live & (((current >= 0) & ((nxt != current) | (t_exact >= t_max) | ~valid | lost_out)) | lost_in)
+        t_end = dr.select(skipped_exit(current >= 0, valid, off, far), lost_exit_end(last, far), t_exact)
+        t_end = dr.minimum(dr.select(lost_out, last, t_end), t_max)
+        t_begin = dr.select(lost_in, last, begin)
+        medium = dr.select(lost_in, next_medium(table, si, -ray.d, current), current)
         for v, (lookup, a, b, box_in, box_out, sigma_scale, dt) in enumerate(frames):
-            p0 = dr.maximum(begin, Ft(dr.maximum(box_in, 0.0)))
+            p0 = dr.maximum(t_begin, Ft(dr.maximum(box_in, 0.0)))
             p1 = dr.minimum(t_end, Ft(box_out))
             tau += _piece_depth(lookup, a, b, mi.Float(p0), mi.Float(p1), dt, sigma_scale,
-                                ends & (current == v) & (p1 > p0))
-        begin = dr.select(nxt != current, t_exact, begin)
+                                ends & (medium == v) & (p1 > p0))
+        begin = dr.select((nxt != current) | lost_out, t_exact, begin)
         current = nxt
         live &= valid & (t_exact < t_max)
         t_acc = dr.select(live, t_spawned, t_acc)
         last = dr.select(live, t_exact, last)
         off = dr.select(live, moved, off)
+        far, last_shape, last_in = _crossing_next(live, far, far_hit, last_shape, si, last_in, hit_in)
         ray = dr.select(live, spawned, ray)
     return dr.exp(-tau)
 

@@ -828,25 +828,21 @@ def capped_cylinders(shapes, strict: bool = True) -> set:
     return closed
 
 
-def _caps(tube, disks) -> list:
-    """The two disks of ``disks`` that cap the cylinder ``tube`` (:func:`capped_cylinders`), or SceneError."""
+def rim_disks(tube, disks) -> list:
+    """``[disk at p0, disk at p1]`` (None where none): the disks of ``disks`` holding the cylinder ``tube``'s media
+    whose unit circle, mapped into its local frame (radius 1, z from 0 to 1), is that frame's circle at z = 0 or 1
+    (the centre on the axis there, the two axes orthonormal in the xy plane; to 1e-4). Their facing is not looked
+    at (:func:`_caps` checks it with a ray): no kernel is launched."""
     m = _matrix(tube)
     inv = np.linalg.inv(m)
     media = (tube.interior_medium().ptr, getattr(tube.exterior_medium(), "ptr", None))
-    name = tube.id() or "Cylinder"
-    centre = _world(m, (0.0, 0.0, 0.5))
-    if not _leaving(tube, centre, _world(m, (1.0, 0.0, 0.5))):
-        raise SceneError(
-            f"the medium's shape {name!r} (Cylinder) faces inwards (flip_normals, or a to_world that mirrors): "
-            "volpath's rays leaving it take it as entering and escape in the medium, rendering black; "
-            "remove flip_normals from it (or the mirror from its to_world)")
     # the rim's centre to 1e-4 of the cylinder's frame, and to the float32 rounding of the two to_world's
     # translations (2 ulps of the largest coordinate, mapped into that frame): at 1e4 from the origin their ulps,
     # 9.8e-4, put a cap's centre 1.6e-3 off a rim of radius 0.6, and the capped cylinder was refused as not closed
     # (review152)
     centre_tol = 1e-4 + (2.0 ** -22 * (1.0 + float(np.abs(m[:3, 3]).max())) * float(np.abs(inv[:3, :3]).sum(1).max()))
-    caps = []
-    for z, end in ((0.0, "p0"), (1.0, "p1")):
+    out = []
+    for z in (0.0, 1.0):
         found = None
         for disk in disks:
             if (disk.interior_medium().ptr, getattr(disk.exterior_medium(), "ptr", None)) != media:
@@ -857,6 +853,22 @@ def _caps(tube, disks) -> list:
                     and np.abs(axes[:2].T @ axes[:2] - np.eye(2)).max() < 1e-4:
                 found = disk
                 break
+        out.append(found)
+    return out
+
+
+def _caps(tube, disks) -> list:
+    """The two disks of ``disks`` that cap the cylinder ``tube`` (:func:`capped_cylinders`), or SceneError."""
+    m = _matrix(tube)
+    name = tube.id() or "Cylinder"
+    centre = _world(m, (0.0, 0.0, 0.5))
+    if not _leaving(tube, centre, _world(m, (1.0, 0.0, 0.5))):
+        raise SceneError(
+            f"the medium's shape {name!r} (Cylinder) faces inwards (flip_normals, or a to_world that mirrors): "
+            "volpath's rays leaving it take it as entering and escape in the medium, rendering black; "
+            "remove flip_normals from it (or the mirror from its to_world)")
+    caps = []
+    for (z, end), found in zip(((0.0, "p0"), (1.0, "p1")), rim_disks(tube, disks), strict=True):
         rim = ", ".join(f"{round(float(c), 6) + 0.0:g}" for c in _world(m, (0.0, 0.0, z)))
         if found is None:
             raise SceneError(
