@@ -239,3 +239,50 @@ def test_a_short_chord_then_the_other_arm_of_a_u_mesh(s, tmp_path):
     rel = np.abs(got / np.exp(-length) - 1.0)
     offset = 16.0 * 2.0 ** -24 * (1.0 + np.abs(shift).max())
     assert rel.max() <= 1e-6 + offset / 0.3, (rel.max(), int((rel > 1e-3).sum()))
+
+
+def _cube_scene(s):
+    """The fog in review146's cube mesh of half-width 0.55 turned by 37 degrees about (1, 2, 3) (Mitsuba's ``cube``,
+    whose 24 vertices repeat each corner for each face) at s DIRECTION; a sky of 1; a camera 4.4 away, fov 24."""
+    shift = DIRECTION * s
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast"}, "fog": FOG, "sky": {"type": "constant"},
+        "sensor": {"type": "perspective", "fov": 24.0, "to_world": T().look_at(
+            origin=(shift + [2.6, 1.6, 3.2]).tolist(), target=shift.tolist(), up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": 4, "height": 4, "rfilter": {"type": "box"}}},
+        "cube": {"type": "cube", "to_world": T().translate(shift.tolist()).rotate(AXIS, 37.0).scale(0.55),
+                 "bsdf": NULL, "interior": {"type": "ref", "id": "fog"}}})
+
+
+@pytest.mark.parametrize("s", [0.0, 1e4, 3e4])
+def test_a_turned_cube_meshs_edges_far_from_the_origin(s):
+    r"""A user holds a homogeneous medium (sigma_t 1) in a turned ``cube`` (review146's) placed at s (1, -0.7, 0.4); the
+    camera's 96 x 96 pixel centres against exp(-length), the length inside by :func:`_u_length` (every triangle's
+    float64 hit). Rays within 8 float32 ulps of the coordinates of the cube's silhouette (the cube scaled about its
+    centre by that much larger or smaller: one gives a chord, the other none; 336 of 9216 at 1e4, 1025 at 3e4) are
+    left out: there Mitsuba's float32 test decides hit or miss. The walk's ray spawned off the entry (16 float32
+    ulps along the entry face's normal: 9.5e-3 at 1e4) leaves by the face beside the camera ray's exit face where
+    that exit lies near an edge, and the hit triangle's plane, taken within its slack of 16 ulps, was 3e-3 to 1.1e-2
+    off at 1e4 (review146, review152); and an entry within float32 rounding of an edge spawned its ray outside the
+    face beside it, which it entered at once: the same point, found again, was spawned by Mitsuba's offset (0.89 at
+    1e4, off the camera ray's line), which met a far face whose plane was no use: 0.72 short. Before: relative
+    error of T 1.4e-7 at the origin, 16 of the 4767 rays kept crossing over 1e-3 at 1e4 (max 1.05: T twice its
+    value), 37 of 4432 at 3e4 (max 0.034). Now the point is looked for in the face across the edge it lies beyond
+    too (:func:`rcq.march.extent.mesh_neighbours`, edges matched by their ends' positions), and a point found again
+    is spawned on along the camera ray's line by the walk's offset: 1.4e-7 at every placement; bound 1e-6."""
+    scene = _cube_scene(s)
+    o32, d32 = _pixel_rays(scene, 96)
+    got = _trace_T(scene, o32, d32)
+    params = mi.traverse(scene.shapes()[0])
+    verts = np.array(params["vertex_positions"], np.float64).reshape(-1, 3)
+    faces = np.array(params["faces"], np.int64).reshape(-1, 3)
+    o, d = o32.astype(np.float64), d32.astype(np.float64)
+    length = _u_length(o, d, verts, faces)
+    centre = verts.mean(axis=0)
+    e = _ulps8(s) / 0.55
+    grown = _u_length(o, d, centre + (verts - centre) * (1.0 + e), faces)
+    shrunk = _u_length(o, d, centre + (verts - centre) * (1.0 - e), faces)
+    keep = (grown > 0.0) == (shrunk > 0.0)
+    assert (length[keep] > 0.0).sum() > 2000 and (~keep).sum() < 1200, (int((length > 0).sum()), int((~keep).sum()))
+    rel = np.abs(got / np.exp(-length) - 1.0)[keep]
+    assert rel.max() <= 1e-6, (rel.max(), int((rel > 1e-3).sum()))

@@ -100,7 +100,7 @@ def exact_hits(scene) -> list:
     shapes = [sh for sh in scene.shapes() if sh.is_medium_transition()]
     disks = [sh for sh in shapes if sh.class_name() == "Disk"]
     grouped = set()  # the capped cylinders and their caps: one "capped" refiner each (review161)
-    for tube in (sh for sh in shapes if sh.class_name() == "Cylinder"):
+    for tube in (sh for sh in shapes if sh.class_name() == "Cylinder" and LOST_CROSSINGS):
         caps = rim_disks(tube, disks) if disks else [None, None]
         if None in caps or caps[0].ptr == caps[1].ptr:
             continue
@@ -112,7 +112,7 @@ def exact_hits(scene) -> list:
         ptr = mi.ShapePtr(sh)
         name = sh.class_name()
         if sh.is_mesh() and sh.face_count() > 0 and hasattr(sh, "face_indices"):
-            out.append((ptr, "mesh", sh))
+            out.append((ptr, "mesh", (sh, mesh_neighbours(sh) if LOST_CROSSINGS else None)))
         elif name == "Cylinder":
             M = np.array(mi.traverse(sh)["to_world"].matrix, np.float32).reshape(4, 4).astype(np.float64)
             inv = np.linalg.inv(M)
@@ -129,6 +129,75 @@ def exact_hits(scene) -> list:
             else:
                 M64 = M.astype(np.float64)
                 out.append((ptr, "disk", (c, np.cross(M64[:3, 0], M64[:3, 1]))))
+    return out
+
+
+def _triangle(mesh, prim, active, o64, d64):
+    """``(t, normal, (bu, bv), slack)``: the camera rays' float64 ``t`` on the plane of the triangles ``prim`` of
+    ``mesh`` (their float32 vertices), its (unnormalised) normal, the point's barycentric coordinates of the second and
+    third vertex, and :data:`SPAWN_ULPS` float32 epsilons of the coordinates in those units."""
+    F64 = type(o64[0])
+    fi = mesh.face_indices(prim, active)
+    v = [mesh.vertex_position(fi[k], active) for k in range(3)]
+    p0 = [F64(v[0][i]) for i in range(3)]
+    e1 = [F64(v[1][i]) - p0[i] for i in range(3)]
+    e2 = [F64(v[2][i]) - p0[i] for i in range(3)]
+
+    def dot(a, b):
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    n = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
+    t = dot(n, [p0[i] - o64[i] for i in range(3)]) / dot(n, d64)
+    vp = [dr.fma(d64[i], t, o64[i]) - p0[i] for i in range(3)]
+    d00, d01, d11 = dot(e1, e1), dot(e1, e2), dot(e2, e2)
+    d20, d21 = dot(vp, e1), dot(vp, e2)
+    den = d00 * d11 - d01 * d01
+    bu = (d11 * d20 - d01 * d21) / den
+    bv = (d00 * d21 - d01 * d20) / den
+    slack = (SPAWN_ULPS * 2.0 ** -24) * (1.0 + dr.maximum(dr.maximum(dr.abs(p0[0]), dr.abs(p0[1])),
+                                                          dr.abs(p0[2]))) * dr.rsqrt(dr.minimum(d00, d11))
+    return t, n, (bu, bv), slack
+
+
+def _inside(bary, slack):
+    """Whether the barycentric point ``bary`` lies in its triangle to ``slack``."""
+    bu, bv = bary
+    return (bu >= -slack) & (bv >= -slack) & (bu + bv <= 1.0 + slack)
+
+
+#: the meshes' neighbours across each edge (:func:`mesh_neighbours`), by their faces buffer's Dr.Jit variable index
+_NEIGHBOURS: dict = {}
+
+
+def mesh_neighbours(mesh):
+    """``mi.UInt32`` of 3 x face_count: the face across the edge opposite each vertex of each face of ``mesh`` (the face
+    itself where the edge has no other face; edges matched by their ends' float32 positions), from its faces and
+    vertex buffers; kept by those buffers' Dr.Jit variable indices (new buffers, ``params.update()`` of new faces or
+    vertices, get new neighbours) so that each frame's walk reads it without reading the buffers back."""
+    buf, pos = mesh.faces_buffer(), mesh.vertex_positions_buffer()
+    key = (buf.index, pos.index, mesh.face_count(), mesh.vertex_count())
+    got = _NEIGHBOURS.get(key)
+    if got is not None:
+        return got
+    # the vertices by their positions: a mesh with a normal or a uv of each face's own (Mitsuba's cube: 24 vertices)
+    # repeats a corner once for each face, and its edges share positions, not indices
+    _, same = np.unique(np.array(pos, np.float32).reshape(-1, 3), axis=0, return_inverse=True)
+    f = same.ravel()[np.array(buf, np.int64).reshape(-1, 3)]
+    nf = len(f)
+    a = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])  # the edge opposite vertex k: its two other vertices
+    b = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+    face, k = np.tile(np.arange(nf), 3), np.repeat(np.arange(3), nf)
+    edge = np.minimum(a, b) * (int(f.max(initial=0)) + 1) + np.maximum(a, b)
+    order = np.argsort(edge, kind="stable")
+    pair = np.flatnonzero(edge[order][1:] == edge[order][:-1])
+    adj = np.repeat(np.arange(nf)[:, None], 3, axis=1)
+    fa, fb = face[order[pair]], face[order[pair + 1]]
+    adj[fa, k[order[pair]]] = fb
+    adj[fb, k[order[pair + 1]]] = fa
+    if len(_NEIGHBOURS) >= 64:
+        _NEIGHBOURS.clear()
+    out = mi.UInt32(adj.ravel().astype(np.uint32))
+    _NEIGHBOURS[key] = out
     return out
 
 
@@ -191,8 +260,18 @@ def _exact(refiners, si, o64, d64, t_hit, ray, t_last):
     mag = dr.mulsign((1.0 + big) * (SPAWN_ULPS * 2.0 ** -24), cos)
     moved = found & (t > F64(t_last))
     o_new = mi.Point3f(*(mi.Float(dr.fma(mag, n[i], p[i])) for i in range(3)))
+    if LOST_CROSSINGS:
+        # the same point found again (the walk's spawned ray, rounded to float32 outside the face beside its entry,
+        # entered that face at once: test_review161's cube at 1e4): on along the camera ray's own line by the offset,
+        # where Mitsuba's offset (0.89 at 1e4, off the line along the normal) met another face, 0.72 short
+        again = found & ~moved
+        step = dr.abs(mag)
+        o_new = dr.select(again, mi.Point3f(*(mi.Float(dr.fma(step, d64[i], p[i])) for i in range(3))), o_new)
+        t_ray = dr.select(moved, mi.Float(dr.fma(mag, cos, t)), dr.select(again, mi.Float(t + step), t_hit))
+        moved |= again
+    else:
+        t_ray = dr.select(moved, mi.Float(dr.fma(mag, cos, t)), t_hit)
     nxt.o = dr.select(moved, o_new, nxt.o)
-    t_ray = dr.select(moved, mi.Float(dr.fma(mag, cos, t)), t_hit)
     return t, nxt, t_ray, moved, far
 
 
@@ -218,6 +297,11 @@ def lost_exit_end(last, far):
     return dr.select(far > -dr.inf, dr.maximum(far, last), last)
 
 
+#: review161's lost crossings (:func:`crossed_again`), convex solids' exits (:func:`lost_exit_end`) and capped
+#: cylinders as one solid (:func:`_capped_t`); False: review157's walk, for the benchmarks' before and after
+LOST_CROSSINGS = True
+
+
 def _crossing_state(refiners, Ft, width):
     """The walks' state for :func:`skipped_exit`'s ``far`` and :func:`crossed_again`: the last convex solid's exit
     (-inf: none known), the last hit's shape and whether it entered (constants without ``refiners``: Mitsuba's own
@@ -227,7 +311,7 @@ def _crossing_state(refiners, Ft, width):
 
 def _crossing_next(live, far, far_hit, last_shape, si, last_in, hit_in):
     """:func:`_crossing_state` after a hit (``far_hit``: :func:`_exact`'s ``far``, None without refiners)."""
-    if far_hit is None:
+    if far_hit is None or not LOST_CROSSINGS:
         return far, last_shape, last_in
     return (dr.select(live, far_hit, far), dr.select(live, si.shape, last_shape),
             dr.select(live, hit_in, last_in))
@@ -239,7 +323,7 @@ def _lost_crossings(refiners, table, si, d, valid, current, last_shape, last_in)
     medium (the piece ends at the last hit), ``lost_entry`` where it leaves the shape it left last, into no medium,
     and that shape's interior is one of the walk's media (a piece of it from the last hit to here). Both False
     without ``refiners`` (volpath's walk)."""
-    if refiners is None:
+    if refiners is None or not LOST_CROSSINGS:
         return mi.Bool(False), mi.Bool(False), mi.Bool(False)
     hit_in, again = crossed_again(si, d, valid, last_shape, last_in)
     lost_exit = again & hit_in & (current >= 0)
@@ -300,24 +384,26 @@ def exact_t(refiners, si, o64, d64, t_est, valid):
             here = valid & ((si.shape == data[0][0]) | (si.shape == data[0][1]) | (si.shape == data[0][2]))
             t_new, tangent, n, exit_t = _capped_t(data, si, o64, d64)
         elif kind == "mesh":
-            fi = data.face_indices(si.prim_index, here)
-            v = [data.vertex_position(fi[k], here) for k in range(3)]
-            p0 = [F64(v[0][i]) for i in range(3)]
-            e1 = [F64(v[1][i]) - p0[i] for i in range(3)]
-            e2 = [F64(v[2][i]) - p0[i] for i in range(3)]
-            n = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
-            t_new = dot(n, [p0[i] - o64[i] for i in range(3)]) / dot(n, d64)
+            mesh, across = data
+            t_new, n, bary, slack = _triangle(mesh, si.prim_index, here, o64, d64)
             # the float64 point must lie in the hit triangle, to the float32 rounding of the coordinates (a ray
             # through an edge that Mitsuba's float32 test gave to the neighbour: that plane leaves it)
-            vp = [dr.fma(d64[i], t_new, o64[i]) - p0[i] for i in range(3)]
-            d00, d01, d11 = dot(e1, e1), dot(e1, e2), dot(e2, e2)
-            d20, d21 = dot(vp, e1), dot(vp, e2)
-            den = d00 * d11 - d01 * d01
-            bu = (d11 * d20 - d01 * d21) / den
-            bv = (d00 * d21 - d01 * d20) / den
-            slack = (SPAWN_ULPS * 2.0 ** -24) * (1.0 + dr.maximum(dr.maximum(dr.abs(p0[0]), dr.abs(p0[1])),
-                                                                  dr.abs(p0[2]))) * dr.rsqrt(dr.minimum(d00, d11))
-            in_face = (bu >= -slack) & (bv >= -slack) & (bu + bv <= 1.0 + slack)
+            in_face = _inside(bary, slack)
+            if across is not None:
+                # ... or in the neighbour across the edge it lies beyond (review161): the walk's next ray, spawned off
+                # the last hit along its normal (16 float32 ulps: 9.5e-3 at 1e4), can meet the face beside the one
+                # the camera ray meets, and that face's plane, within the slack, was taken 3e-3 to 1.1e-2 off at
+                # 1e4 (a 90 degree edge of review146's cube), 0.04 at 3e4
+                tight = _inside(bary, 2.0 ** -30 * slack)
+                w = [1.0 - bary[0] - bary[1], bary[0], bary[1]]
+                edge = dr.select((w[0] <= w[1]) & (w[0] <= w[2]), 0, dr.select(w[1] <= w[2], 1, 2))
+                other = here & ~tight
+                nb = dr.gather(mi.UInt32, across, 3 * si.prim_index + mi.UInt32(edge), other)
+                t_nb, n_nb, bary_nb, slack_nb = _triangle(mesh, nb, other, o64, d64)
+                beside = other & (nb != si.prim_index) & _inside(bary_nb, 2.0 ** -30 * slack_nb)
+                t_new = dr.select(beside, t_nb, t_new)
+                n = [dr.select(beside, n_nb[i], n[i]) for i in range(3)]
+                in_face |= beside
         elif kind == "disk":
             c = [dr.opaque(F64, float(x)) for x in data[0]]
             n = [dr.opaque(F64, float(x)) for x in data[1]]
