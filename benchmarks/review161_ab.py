@@ -2,7 +2,7 @@
 (the code before), as the forward render's speed, alternated in one process.
 
     python benchmarks/review161_ab.py [--rounds 8] [--frames 5] [--n 128] [--res 256] [--shift 0]
-        [--cases sphere,mesh,tube] [--walk] [--json out.json] [--variant llvm_ad_rgb]
+        [--cases sphere,mesh,tube] [--albedo 0] [--walk] [--json out.json] [--variant llvm_ad_rgb]
 
 Cases (benchmarks/common.py's sphere density and view, its TF, f = 2, 1 spp): ``sphere`` (the medium in a sphere of
 radius 1 inside the grid's box [-1, 1]^3: the scene walk's pieces), ``mesh`` (in a cube mesh of half-width 0.55
@@ -10,8 +10,9 @@ turned by 37 degrees) and ``tube`` (a cylinder of radius 0.8 and length 1.6 turn
 ``--shift`` translates the grid, the shape and the camera. Both switch settings have their
 own kernels, compiled by a first frame each; then each round renders ``--frames`` frames of each setting, their
 order alternated from round to round, and takes each setting's median; the ratio new / old is paired per round,
-its median and range reported with the images' largest difference. ``--walk``: the camera rays' pieces alone
-(``medium_intervals`` of the res^2 rays, one piece each, evaluated), the part that changed.
+its median and range reported with the images' largest difference. ``--albedo A`` (> 0): physical mode, albedo A,
+scale 4 and a sun (single scattering: every march sample's shadow ray walks the shape too). ``--walk``: the camera
+rays' pieces alone (``medium_intervals`` of the res^2 rays, one piece each, evaluated), the part that changed.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ def main():
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--shift", type=float, default=0.0)
     ap.add_argument("--cases", default="sphere,mesh,tube")
+    ap.add_argument("--albedo", type=float, default=0.0, help="> 0: physical mode, a sun, single scattering")
     ap.add_argument("--walk", action="store_true", help="time the pieces' walk alone (medium_intervals, one piece)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
@@ -56,8 +58,13 @@ def main():
     summary = {}
     for case in args.cases.split(","):
         integ = {"type": "raycast", "samples_per_voxel": 2.0, "tf": "linear", "tf_points": BENCH_TF}
+        if args.albedo > 0.0:  # physical mode, single scattering of a sun: the shadow rays walk the shape too
+            integ = {"type": "raycast", "samples_per_voxel": 2.0}
         d = volume_scene(sphere_density(args.n), res=args.res, integrator=integ)
         interior = d["cube"]["interior"]
+        if args.albedo > 0.0:
+            interior.update({"albedo": args.albedo, "scale": 4.0})
+            d["sun"] = {"type": "directional", "direction": [-0.5, -1.0, -0.3], "irradiance": 3.0}
         interior["sigma_t"]["to_world"] = T().translate(shift) @ interior["sigma_t"]["to_world"]
         d["sensor"]["to_world"] = T().translate(shift) @ d["sensor"]["to_world"]
         if case == "sphere":
