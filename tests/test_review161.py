@@ -286,3 +286,40 @@ def test_a_turned_cube_meshs_edges_far_from_the_origin(s):
     assert (length[keep] > 0.0).sum() > 2000 and (~keep).sum() < 1200, (int((length > 0).sum()), int((~keep).sum()))
     rel = np.abs(got / np.exp(-length) - 1.0)[keep]
     assert rel.max() <= 1e-6, (rel.max(), int((rel > 1e-3).sum()))
+
+
+@pytest.mark.parametrize("s", [0.0, 1e4])
+def test_a_slot_narrower_than_the_spawn_offset_across_a_u_mesh(s, tmp_path):
+    r"""The same U (:func:`_u_obj`) with a slot 0.004 wide, narrower than the walk's spawn offset at 1e4 (16 float32
+    ulps of the coordinates, 9.5e-3), seen across it: 500 rays (seed 1) along +x through both arms (at heights -0.1 to
+    0.5, within 0.02 of level). The ray spawned off the left arm's exit (along the inner wall's normal, +x) starts in
+    the right arm, past its entry, and meets its exit: the shape left twice in a row. Before, the walk, outside after
+    the first exit, took that exit as nothing and lost the right arm: T exp(0.6) too bright, relative error 0.82 on
+    all 500 rays at 1e4 (1.0e-7 at the origin, where the offset is 9.5e-7). Now the gap's far side is given back, a
+    piece from the last exit to this one (:func:`rcq.march.extent.crossed_again`): off by the gap, counted as
+    medium: 3.9e-3 relative at 1e4 (exp(0.0039) - 1, the gap over the ray's slope), 1.0e-7 at the origin; bound 1e-6
+    + 1.05 x the gap's width."""
+    shift = DIRECTION * s
+    gap = 0.004
+    path = str(tmp_path / "u.obj")
+    _u_obj(path, shift, gap=gap)
+    u = {"type": "obj", "filename": path, "bsdf": NULL, "interior": {"type": "ref", "id": "fog"}}
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "raycast"}, "fog": FOG, "sky": {"type": "constant"},
+                          "u": u, "sensor": {"type": "perspective", "to_world": T().look_at(
+                              origin=(shift + [-3.0, 1.0, 0.0]).tolist(), target=shift.tolist(), up=[0, 1, 0]),
+                              "film": {"type": "hdrfilm", "width": 4, "height": 4}}})
+    rng = np.random.default_rng(1)
+    n = 500
+    d = np.stack([np.ones(n), rng.uniform(-0.02, 0.02, n), rng.uniform(-0.02, 0.02, n)], axis=1)
+    o = shift + np.stack([np.full(n, -3.0), rng.uniform(-0.1, 0.5, n), rng.uniform(-0.4, 0.4, n)], axis=1)
+    o -= 3.0 * d * [0.0, 1.0, 1.0]  # (the heights and depths are those at x = 0)
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    o32, d32 = o.astype(np.float32), d.astype(np.float32)
+    got = _trace_T(scene, o32, d32)
+    params = mi.traverse(scene.shapes()[0])
+    length = _u_length(o32.astype(np.float64), d32.astype(np.float64),
+                       np.array(params["vertex_positions"], np.float64).reshape(-1, 3),
+                       np.array(params["faces"], np.int64).reshape(-1, 3))
+    assert np.all(length > 1.19) and np.all(length < 1.2)
+    rel = np.abs(got / np.exp(-length) - 1.0)
+    assert rel.max() <= 1e-6 + 1.05 * gap, (rel.max(), int((rel > 1e-3).sum()))

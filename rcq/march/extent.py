@@ -254,6 +254,10 @@ def _exact(refiners, si, o64, d64, t_hit, ray, t_last):
         return t_hit, nxt, t_hit, mi.Bool(False), None
     t, found, n, far = exact_t(refiners, si, o64, d64, t_hit, si.is_valid())
     F64 = type(t)
+    if LOST_CROSSINGS:
+        # not before the last hit (a face beside the last one, whose plane meets the camera ray before that hit): the
+        # walk's hits stay in order, and a point found again is spawned on from the last one (progress guaranteed)
+        t = dr.select(si.is_valid(), dr.maximum(t, F64(t_last)), t)
     p = [dr.fma(d64[i], t, o64[i]) for i in range(3)]
     big = dr.maximum(dr.maximum(dr.abs(p[0]), dr.abs(p[1])), dr.abs(p[2]))
     cos = n[0] * d64[0] + n[1] * d64[1] + n[2] * d64[2]
