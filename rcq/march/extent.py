@@ -34,7 +34,12 @@ The pieces' ends are float64 (review146, ``exact=True``): each hit of a sphere, 
 a triangle mesh is taken again from the camera ray in float64 (:func:`exact_hits`, :func:`exact_t`), the walk's
 next ray spawned a few float32 ulps off that point in place of Mitsuba's offset (0.89 at 1e4 from the origin), and
 the medium's box clipped in float64; other shapes (curves, SDFs, instances) keep Mitsuba's float32 hit. A chord
-shorter than that spawn offset ends at its entry (:func:`skipped_exit`, review152). ``exact=False``: the walk's
+shorter than that spawn offset ends at its entry (:func:`skipped_exit`, review152). Since review161 a capped cylinder
+is one convex solid (every hit of it takes the camera ray's interval inside it), a lost exit of a convex solid ends
+at the exit its last hit knew, a mesh's hit outside its triangle is looked for in the face across the edge
+(:func:`mesh_neighbours`), and a shape entered or left twice in a row (:func:`crossed_again`: a crossing between the
+two lost, a non-convex mesh's short chord or narrow gap) ends the piece at the last hit or gives the gap's far side
+back. ``exact=False``: the walk's
 float32 hits and Mitsuba's spawned rays, volpath's own pieces (what :mod:`rcq.analysis.collisions` models).
 Single scattering's shadow rays walk the same way (:mod:`rcq.march.scatter`, review152).
 
@@ -248,7 +253,12 @@ def _exact(refiners, si, o64, d64, t_hit, ray, t_last):
     A chord shorter than the offset (a ray clipping a mesh's corner, a cylinder's rim) has its exit behind the
     spawned origin: the spawned ray meets no surface, and the walk's piece ran on to the medium's box (1.0 off at
     1e4: review152). The walks end such a piece at the last hit (:func:`skipped_exit`): it is shorter than the
-    offset, 16 float32 ulps of the coordinates."""
+    offset, 16 float32 ulps of the coordinates.
+
+    Since review161 (:data:`LOST_CROSSINGS`) a hit is not taken before the last one (the walk's hits stay in
+    order), and the same point found again is spawned on along the camera ray's own line, by the offset, in place of
+    Mitsuba's offset along the normal, which at 1e4 moved the ray 0.89 off that line (a turned cube's entry near an
+    edge: the far face met, its plane no use, the piece 0.72 short)."""
     nxt = si.spawn_ray(ray.d)
     if refiners is None:
         return t_hit, nxt, t_hit, mi.Bool(False), None
