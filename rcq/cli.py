@@ -441,6 +441,14 @@ def _raycast(args, scene_file: str | None = None) -> dict:
                               f"of {os.path.basename(scene_file)!r}: fill it with "
                               + " ".join(f"-D {k}={given[k]}" for k in defaults))
     _check_raycast(opts, given)
+    if scene_file is not None:
+        # a TF file named relative to the scene is found where rcq sweep's --param finds it, by one rule
+        # (review162: rcq render ../project/scene.xml --raycast tf=window.json, of project/window.json, was refused,
+        # "'window.json' does not exist in the folders Mitsuba's file resolver searches now and the working folder")
+        from rcq.analysis import progress
+        from rcq.io.scene import user_tf_files
+
+        opts = user_tf_files(opts, scene_file, "--raycast", progress.say)
     return opts
 
 

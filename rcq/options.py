@@ -92,8 +92,10 @@ OPTIONS: tuple[Option, ...] = (
     Option("tf", "string", "none",
            "transfer function: `none` (physical mode: opacity 1 - exp(-sigma_t scale dt), no emission), "
            "`linear` (`tf_points`), `window` (`tf_lo`, `tf_hi`), `levoy` (`tf_iso`, `tf_radius`), or a `.json` "
-           "file relative to the scene (given by --raycast or set_options: to the working folder; by rcq sweep's "
-           "--param or --reference: the working folder's, else the one beside the scene)",
+           "file: in the XML relative to the scene (as Mitsuba finds its files: beside the scene, then the working "
+           "folder); given to rcq's --raycast, --param or --reference (a `volume_tf`'s too) the working folder's, "
+           "else the one beside the scene, refused where both differ (README, \"Files named relative to a "
+           "scene\"); to set_options relative to the working folder",
            affects=_TF),
     Option("tf_points", "string", None,
            "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing (also as "
@@ -386,10 +388,12 @@ class RaycastOptions:
     :meth:`with_` returns a changed copy.
     """
 
-    __slots__ = ("_values", "_given", "tf", "phong")
+    __slots__ = ("_values", "_given", "tf", "phong", "_files")
 
-    def __init__(self, **values):
-        """The options given by name (XML names), the rest at their defaults."""
+    def __init__(self, _files: dict | None = None, **values):
+        """The options given by name (XML names), the rest at their defaults. ``_files`` (from :meth:`with_`): the
+        relative ``.json`` TF file names of the options this copy is made from, each -> the file it was found as
+        (:meth:`_find`)."""
         unknown = sorted(set(values) - set(BY_NAME))
         if unknown:
             tracer = [k for k in unknown if k in PATH_TRACER_OPTIONS]
@@ -404,6 +408,7 @@ class RaycastOptions:
         full = {o.name: given.get(o.name, o.default) for o in OPTIONS}
         object.__setattr__(self, "_values", full)
         object.__setattr__(self, "_given", frozenset(given))
+        object.__setattr__(self, "_files", dict(_files or {}))
         object.__setattr__(self, "tf", self._transfer_function())
         object.__setattr__(self, "phong", Phong(full["ambient"], full["diffuse"], full["specular"],
                                                 full["shininess"]))
@@ -476,7 +481,7 @@ class RaycastOptions:
                 keep["tf_points"] = np.asarray(tf.points, dtype=np.float64)
             else:
                 keep.update({n: getattr(tf, _TF_FIELD[n]) for n in _TF_PARAMS[tf.kind]})
-        return RaycastOptions(**{**keep, **changes})
+        return RaycastOptions(_files=self._files, **{**keep, **changes})
 
     def key(self, cache: str | None = None) -> str:
         """A key of the options that affect ``cache`` (all of them if None), from their declaration."""
@@ -489,6 +494,17 @@ class RaycastOptions:
                 out[o.name] = v.to_json() if isinstance(v, transfer.TF_CLASSES) else v
         if cache is None or cache in _TF:
             out["tf"] = None if self.tf is None else self.tf.to_json()  # the TF as built, file contents included
+        if cache is None and self._values["volume_tf"] is not None:
+            # a volume's own TF file by its contents too, as the integrator's (review162: a sweep rerun after
+            # window.json of volume_tf {"box": "window.json"} was edited kept the image of the old file)
+            out["volume_tf_files"] = {}
+            for tf in self.volume_overrides().values():
+                name = str(tf.get("tf", ""))
+                if name.endswith(".json"):
+                    try:
+                        out["volume_tf_files"][name] = transfer.load(self._find(name, "in 'volume_tf'")).to_json()
+                    except Exception:  # noqa: BLE001 - refused at the render, which names it and why
+                        out["volume_tf_files"][name] = None
         return json.dumps(out, sort_keys=True, default=list)
 
     def volume_overrides(self) -> dict:
@@ -674,22 +690,38 @@ class RaycastOptions:
                                      outside_color=v["tf_outside_color"])
         if kind == "levoy":
             return transfer.LevoyTF(v["tf_iso"], radius=v["tf_radius"], color=v["tf_color"], alpha=v["tf_alpha"])
-        import mitsuba as mi  # a .json file, found as Mitsuba finds the scene's files
+        return transfer.load(self._find(kind, "'tf'"))
 
+    def _find(self, name: str, said: str) -> str:
+        """The TF file a ``.json`` name means: found as Mitsuba finds the scene's files (its resolver, which holds the
+        scene's folder while the scene loads, then the working folder), and remembered by its name for the copies
+        :meth:`with_` makes (review162: an XML scene's ``tf="window.json"`` beside it, rendered from another
+        working folder with any ``--raycast`` or swept ``--param`` option, was refused, "'window.json' does not
+        exist in the folders Mitsuba's file resolver searches now": the copy looked for it again after the load,
+        with the working folder alone; a ``volume_tf``'s ``{"box": "window.json"}``, first read at the render,
+        always was)."""
+        import mitsuba as mi
+
+        if os.path.isabs(name):
+            return name
+        if name in self._files and os.path.exists(self._files[name]):
+            return self._files[name]
         resolver = mi.file_resolver()
-        found = str(resolver.resolve(kind))
-        if not os.path.isabs(kind) and not os.path.exists(found):
+        found = str(resolver.resolve(name))
+        if not os.path.exists(found):
             # review153: "'tf' = 'window.json' does not exist" alone, of a file beside the scene given by --raycast
             # tf= (or --param, set_options) from another working folder: only the XML's own is found from the
             # scene's folder (Mitsuba's resolver holds it while the scene loads)
             own = os.path.dirname(os.path.abspath(mi.__file__))  # (Mitsuba's own resources folder, not the user's)
             searched = [os.path.abspath(str(f)) for f in resolver] + [os.getcwd()]  # (a name found nowhere: open()s)
             folders = ", ".join(dict.fromkeys(repr(f) for f in searched if not f.startswith(own)))
-            raise OptionError(f"transfer-function file 'tf' = {kind!r} does not exist in the folders Mitsuba's file "
-                              f"resolver searches now and the working folder ({folders}): a relative name in the "
-                              "scene's XML is found from its folder, one given to --raycast or set_options from the "
-                              "working folder; give its path from there, or an absolute one")
-        return transfer.load(found)
+            raise OptionError(f"transfer-function file {said} = {name!r} does not exist in the folders Mitsuba's "
+                              f"file resolver searches now and the working folder ({folders}): a relative name in "
+                              "the scene's XML is found from its folder, one given to set_options from the working "
+                              "folder (rcq's --raycast and --param: the working folder's, else the one beside the "
+                              "scene); give its path from there, or an absolute one")
+        self._files[name] = os.path.abspath(found)
+        return found
 
     def _check_combination(self) -> None:
         o = self
@@ -744,17 +776,26 @@ class RaycastOptions:
     def _check_volume_tf(self) -> None:
         """``volume_tf``'s JSON and each volume's TF options validated with the others (they were first read
         at the first render, after set_options and load_dict had taken them); a ``.json`` TF file is read
-        where the scene's files are found, at the render, and the shape ids are checked against the scene's."""
+        at the render, and the shape ids are checked against the scene's; its file is looked for now, where the
+        scene's files are found while the scene loads (:meth:`_find`: remembered for the render, review162), and
+        where it is not found now, again at the render, which refuses it naming the folders searched."""
         if self._values["volume_tf"] is None:
             return
         for shape_id, tf in self.volume_overrides().items():
-            if str(tf.get("tf", "")).endswith(".json"):
+            name = str(tf.get("tf", ""))
+            if name.endswith(".json"):
+                if not os.path.isabs(name) and name not in self._files:
+                    import mitsuba as mi
+
+                    found = str(mi.file_resolver().resolve(name))
+                    if os.path.exists(found):
+                        self._files[name] = os.path.abspath(found)
                 continue
             keep = {k: self._values[k] for k in self._given if k != "volume_tf"}
             if "tf" in tf:
                 keep = {k: v for k, v in keep.items() if k not in _TF_NAMES}
             try:
-                RaycastOptions(**{**keep, **tf})
+                RaycastOptions(_files=self._files, **{**keep, **tf})
             except OptionError as e:
                 raise OptionError(f"raycast: 'volume_tf' for {shape_id!r}: {str(e).removeprefix('raycast: ')}") from e
 

@@ -283,7 +283,8 @@ def test_a_tf_file_beside_the_scene_given_by_raycast_from_elsewhere_says_where_i
     "transfer-function file 'tf' = 'window.json' does not exist", a file the user sees beside the scene. Now the
     refusal (exit 2) names the folder it was looked for in (the working folder: a name given to --raycast is
     found from there, one in the XML from the scene's folder) and says to give its path from there; the path it
-    says renders."""
+    says renders. (review162: a name beside the scene is now taken, as rcq sweep's --param takes it; one found in
+    neither folder is refused naming both, test_review162; here ``moved.json``, in neither.)"""
     project = tmp_path / "project"
     project.mkdir()
     z, y, x = np.mgrid[0:6, 0:6, 0:6] / 5.0
@@ -294,12 +295,11 @@ def test_a_tf_file_beside_the_scene_given_by_raycast_from_elsewhere_says_where_i
     work.mkdir()
     monkeypatch.chdir(work)
     capsys.readouterr()
-    rc = cli.main(["render", "../project/scene.xml", "--raycast", "tf=window.json", "-o", "x.exr"])
+    rc = cli.main(["render", "../project/scene.xml", "--raycast", "tf=moved.json", "-o", "x.exr"])
     err = capsys.readouterr().err
     assert rc == 2, err
-    assert ("'window.json' does not exist in the folders Mitsuba's file resolver searches now and the working "
-            "folder") in err, err
-    assert repr(str(work)) in err and "from the working folder" in err, err
+    assert "no TF file 'moved.json' in the working folder" in err and "nor beside the scene" in err, err
+    assert repr(str(work / "moved.json")) in err and "give its path from the working folder" in err, err
     assert cli.main(["render", "../project/scene.xml", "--raycast", "tf=../project/window.json", "-o", "x.exr",
                      "--spp", "1"]) == 0
 

@@ -163,47 +163,32 @@ def _split(config: dict, defines: dict, tf_files: dict | None = None) -> tuple[d
     scene_defs, opts = dict(defines), {}
     for k, v in config.items():
         if k in OPTION_NAMES:
-            opts[k] = (tf_files or {}).get(v, v) if k == "tf" else _convert(v)
+            opts[k] = (tf_files or {}).get(v, v) if k in ("tf", "volume_tf") else _convert(v)
         else:
             scene_defs[k] = v
     return scene_defs, opts
 
 
 def tf_files(scene_path: str, params, reference=None, notice=None) -> dict:
-    """The TF files a sweep's ``--param tf=NAME.json`` (and ``--reference tf=``) values name that are not in the
-    working folder but beside the scene: NAME -> that file, each said through ``notice`` (review156: a TF file
-    was looked for from the working folder only, where the scene's own XML finds its names from the scene's
-    folder; ``rcq sweep project/scene.xml --param tf=linear,window.json`` of ``project/window.json`` was refused).
-    A name in the working folder is that file; one in both folders, of different contents, is refused naming both;
-    one in neither is refused naming both places."""
-    from rcq.analysis.provenance import file_digest
-    from rcq.options import TF_KINDS
+    """The TF files a sweep's ``--param tf=NAME.json`` and ``volume_tf`` values (and ``--reference``'s) name that
+    are not in the working folder but beside the scene: each value -> the value that renders that file (a ``tf``'s
+    path; a ``volume_tf``'s JSON with those of its names made paths), each said through ``notice`` (review156: a TF
+    file was looked for from the working folder only, where the scene's own XML finds its names from the scene's
+    folder; ``rcq sweep project/scene.xml --param tf=linear,window.json`` of ``project/window.json`` was refused;
+    review162: a ``volume_tf``'s ``{"box": "window.json"}`` was still). Found by rcq's one rule for a name typed
+    with a scene, :func:`rcq.io.scene.user_file`: a name in both folders, of different contents, is refused naming
+    both; one in neither is refused naming both places."""
+    from rcq.io.scene import user_tf_files
 
-    folder = os.path.dirname(os.path.abspath(scene_path))
-    given = [("--param", v) for n, values in params if n == "tf" for v in values]
-    given += [("--reference", v) for n, v in (reference or {}).items() if n == "tf"]
+    given = [("--param", n, v) for n, values in params if n in ("tf", "volume_tf") for v in values]
+    given += [("--reference", n, v) for n, v in (reference or {}).items() if n in ("tf", "volume_tf")]
     out = {}
-    for flag, name in given:
-        name = str(name)
-        if name in TF_KINDS or not name.endswith(".json") or os.path.isabs(name) or name in out:
+    for flag, option, value in given:
+        if not isinstance(value, str) or value in out:
             continue
-        here, beside = os.path.abspath(name), os.path.join(folder, name)
-        if not os.path.isfile(beside) or os.path.realpath(here) == os.path.realpath(beside):
-            if not os.path.exists(here):
-                raise OptionError(f"sweep: {flag} tf={name}: no TF file {name!r} in the working folder ({here!r}) nor "
-                                  f"beside the scene ({beside!r}): give its path from the working folder, or an "
-                                  "absolute one")
-            continue  # (the working folder's, as before)
-        if os.path.isfile(here):
-            if file_digest(here) != file_digest(beside):
-                raise OptionError(f"sweep: {flag} tf={name} names two different files: {here!r} in the working "
-                                  f"folder and {beside!r} beside the scene; give the one you mean by its absolute "
-                                  "path")
-            continue  # the same contents in both: the working folder's
-        out[name] = beside
-        if notice is not None:
-            notice(f"sweep: {flag} tf={name}: no {name!r} in the working folder; taken from beside the scene: "
-                   f"{beside}")
+        found = user_tf_files({option: value}, scene_path, f"sweep: {flag}", notice)[option]
+        if found != value:
+            out[value] = found
     return out
 
 

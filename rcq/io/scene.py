@@ -197,6 +197,11 @@ def volume_files(path: str, defaults: dict) -> list[str]:
     """The ``.vol`` files a scene names (``<string name="filename">`` inside a
     ``<volume>``), with ``$name`` filled from ``defaults`` and the file's
     ``<default>``s, resolved against the scene's folder."""
+    return [full for full, _, _ in _volume_names(path, defaults)]
+
+
+def _volume_names(path: str, defaults: dict) -> list[tuple[str, str, str]]:
+    """:func:`volume_files` with each one's name as the scene gives it (``$name`` filled) and as written."""
     import re
     import xml.etree.ElementTree as ET
 
@@ -212,13 +217,44 @@ def volume_files(path: str, defaults: dict) -> list[str]:
     for vol in root.iter("volume"):
         for s in vol.iter("string"):
             if s.get("name") == "filename":
-                name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), s.get("value", ""))
+                written = s.get("value", "")
+                name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), written)
                 found = [c for c in (os.path.join(f, name) for f in folders) if os.path.isfile(c)]
                 full = name if os.path.isabs(name) else (found + [os.path.join(here, name)])[0]
                 full = _or_working_folder(full, name)
                 if full.endswith(".vol"):
-                    out.append(full)
+                    out.append((full, name, written))
     return out
+
+
+def check_typed_volume_files(path: str, defines: dict) -> None:
+    """Refuse a grid file name a ``-D`` (``rcq sweep``'s ``--param``) fills in the scene's ``filename`` by the rule
+    of a name typed on the command line (:data:`USER_FILE_RULE`, :func:`user_file`) where Mitsuba's own would guess:
+    in both the working folder and beside the scene (or its ``<path>`` folders), of different contents (Mitsuba
+    takes the scene folder's without a word; the user may mean the working folder's); in neither, naming both
+    places searched (before, the scene folder's alone: review162)."""
+    import filecmp
+    import re
+
+    here_dir = os.path.dirname(os.path.abspath(path))
+    for full, name, written in _volume_names(path, defines):
+        typed = [m for m in re.findall(r"\$(\w+)", written) if m in defines]
+        if not typed or os.path.isabs(name):
+            continue
+        flag = "-D " + ", -D ".join(f"{k}={defines[k]}" for k in typed)
+        cwd = os.path.abspath(name)
+        if not os.path.exists(full):
+            _through_link(path, full)  # (a scene read through a link: said so)
+            if not _resource_folders(_root(path), {**scene_defaults(path), **defines}, here_dir):
+                raise SceneError(f"volume file {name!r} does not exist beside the scene ({full!r}) nor in the "
+                                 f"working folder ({cwd!r}), the folders Mitsuba looks in for a relative name of the "
+                                 f"scene ({flag}); give its path from the working folder, or an absolute one")
+            continue  # (:func:`_not_in_path_folders` names the <path> folders searched)
+        if (full != cwd and os.path.isfile(cwd) and not os.path.samefile(full, cwd)
+                and not filecmp.cmp(full, cwd, shallow=False)):
+            raise OptionError(f"{flag} names two different files: {cwd!r} in the working folder and {full!r} beside "
+                              "the scene (Mitsuba would load the one beside the scene); give the one you mean by its "
+                              f"absolute path (rcq's rule: {USER_FILE_RULE})")
 
 
 def _root(path: str):
@@ -251,6 +287,76 @@ def _or_working_folder(full: str, name: str) -> str:
     if os.path.isabs(name) or os.path.exists(full) or not os.path.isfile(name):
         return full
     return os.path.abspath(name)
+
+
+#: how a file name typed on rcq's command line beside a scene is found (:func:`user_file`), said in its refusals
+USER_FILE_RULE = ("a relative name given on the command line is looked for in the working folder and beside the "
+                  "scene: one found in one of them is that file; one found in both is taken where the two hold the "
+                  "same bytes and refused where they differ; one found in neither is refused")
+
+
+def user_file(name: str, scene_path: str, flag: str, notice=None, what: str = "file") -> str:
+    """The file a relative ``name`` typed on the command line with the scene ``scene_path`` means (``flag``: how it
+    was given, ``--raycast tf=window.json``, and ``what`` it is, for the messages): the working folder's where it
+    is there, else the one beside the scene (said through ``notice``), by one rule for every command and flag
+    (:data:`USER_FILE_RULE`; review156 for rcq sweep's ``--param tf=``, review162 for ``rcq render``/``compare``/
+    ``fit``'s ``--raycast tf=``, a ``volume_tf``'s file names and the sweep's). A name in both folders is the
+    working folder's where the two hold the same bytes, and refused naming both where they differ (the scene's
+    XML would find its own name beside the scene first, as Mitsuba's resolver does, and the user who typed it may
+    mean the working folder's: neither guess is safe); one in neither folder is refused naming both places
+    searched. An absolute name is returned as it is; the others absolute."""
+    import filecmp
+
+    if os.path.isabs(name):
+        return name
+    here = os.path.abspath(name)
+    beside = os.path.join(os.path.dirname(os.path.abspath(scene_path)), name)
+    if os.path.isfile(here) and (not os.path.isfile(beside) or os.path.realpath(here) == os.path.realpath(beside)):
+        return here
+    if not os.path.isfile(beside):
+        raise OptionError(f"{flag}: no {what} {name!r} in the working folder ({here!r}) nor beside the scene "
+                          f"({beside!r}): give its path from the working folder, or an absolute one")
+    if os.path.isfile(here):
+        if filecmp.cmp(here, beside, shallow=False):
+            return here
+        raise OptionError(f"{flag} names two different files: {here!r} in the working folder and {beside!r} beside "
+                          "the scene; give the one you mean by its absolute path (rcq's rule: " + USER_FILE_RULE + ")")
+    if notice is not None:
+        notice(f"{flag}: no {name!r} in the working folder; taken from beside the scene: {beside}")
+    return beside
+
+
+def user_tf_files(opts: dict, scene_path: str, flag: str, notice=None) -> dict:
+    """``opts`` (raycast options by name, as typed) with each relative ``.json`` TF file name they give, ``tf``'s
+    and those of ``volume_tf``'s volumes, made the file :func:`user_file` finds (``flag``: ``--raycast`` or
+    ``--param``, for the messages). A ``volume_tf`` that is not a JSON object is left for the options to refuse."""
+    import json
+
+    out = dict(opts)
+    tf = out.get("tf")
+    if isinstance(tf, str) and tf.endswith(".json"):
+        found = user_file(tf, scene_path, f"{flag} tf={tf}", notice, "TF file")
+        out["tf"] = tf if found == os.path.abspath(tf) else found
+    text = out.get("volume_tf")
+    if isinstance(text, str):
+        try:
+            table = json.loads(text)
+        except json.JSONDecodeError:
+            return out
+        if not isinstance(table, dict):
+            return out
+        changed = False
+        for shape_id, given in table.items():
+            name = given if isinstance(given, str) else given.get("tf") if isinstance(given, dict) else None
+            if not (isinstance(name, str) and name.endswith(".json")) or os.path.isabs(name):
+                continue
+            found = user_file(name, scene_path, f"{flag} volume_tf {shape_id!r}: {name}", notice, "TF file")
+            if found != os.path.abspath(name):  # (the working folder's: the name as typed, the key unchanged)
+                table[shape_id] = found if isinstance(given, str) else {**given, "tf": found}
+                changed = True
+        if changed:
+            out["volume_tf"] = json.dumps(table)
+    return out
 
 
 def scene_defaults(path: str) -> dict:
@@ -528,6 +634,7 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     check_defines(path, defines)
     check_resource_folders(path, defines)
     _check_film_sides(path, defines)
+    check_typed_volume_files(path, defines)
     vols = volume_files(path, defines)
     vols += [f for f in scene_files(path, defines) if f.endswith(".vol") and f not in vols and os.path.isfile(f)]
     for vol in vols:  # the scene's grids and those of its included files
