@@ -406,7 +406,8 @@ def _scan_options(args) -> dict:
         reader["offset"] = args.offset
     if args.volume is not None:
         reader["volume"] = args.volume
-    kw = {"preset": args.preset, "view": args.view, "azimuth": args.azimuth, "elevation": args.elevation,
+    preset = _preset_file(args.preset, getattr(args, "scan", None) or args.scene)  # (rcq scene's scan: args.scan)
+    kw = {"preset": preset, "view": args.view, "azimuth": args.azimuth, "elevation": args.elevation,
           "reader": reader, "warn": _warn, "background": _numbers("--background", args.background, (1, 3))}
     if args.res is not None:
         kw["res"] = args.res
@@ -425,9 +426,30 @@ def _scan_options(args) -> dict:
     return kw
 
 
-def _raycast(args, scene_file: str | None = None) -> dict:
+def _preset_file(preset: str, scan: str) -> str:
+    """``--preset``'s file (``FILE``, ``FILE#NAME``, ``FILE@data``, ``FILE@LO,HI``) found as a TF file typed with a
+    scene is (:func:`rcq.io.scene.user_file`): the working folder's, else the one beside the scan (review162:
+    ``rcq render ../project/ct.nii.gz --preset bone.json`` of ``project/bone.json`` was "preset file 'bone.json' does
+    not exist", where ``--raycast tf=`` with a scene finds it); a bundled name and ``window:W,L`` are no file."""
+    from rcq.analysis import progress
+    from rcq.io.scene import user_file
+    from rcq.scan import foreign, presets
+
+    base, suffix = preset, ""
+    if presets.is_rescaled(preset):
+        base, to = preset.rsplit("@", 1)
+        suffix = "@" + to
+    head, name = foreign.split_name(base)
+    if os.path.isabs(head) or not head.lower().endswith(foreign.SUFFIXES + (".json",)):
+        return preset
+    found = user_file(head, scan, f"--preset {preset}", progress.say, "preset file", "scan")
+    return preset if found == os.path.abspath(head) else found + ("" if name is None else "#" + name) + suffix
+
+
+def _raycast(args, scene_file: str | None = None, beside: str | None = None) -> dict:
     """``--raycast`` as typed values; a name that is no raycast option but a ``<default>`` of the scene is
-    refused with the ``-D`` that fills it."""
+    refused with the ``-D`` that fills it. Its TF file names are found in the working folder, else beside
+    ``beside`` (the scene file, or a scan)."""
     given = _defines(args.raycast, "--raycast")
     opts = {k: _typed(v) for k, v in given.items()}
     if scene_file is not None:
@@ -441,14 +463,15 @@ def _raycast(args, scene_file: str | None = None) -> dict:
                               f"of {os.path.basename(scene_file)!r}: fill it with "
                               + " ".join(f"-D {k}={given[k]}" for k in defaults))
     _check_raycast(opts, given)
-    if scene_file is not None:
+    beside = beside or scene_file
+    if beside is not None:
         # a TF file named relative to the scene is found where rcq sweep's --param finds it, by one rule
         # (review162: rcq render ../project/scene.xml --raycast tf=window.json, of project/window.json, was refused,
         # "'window.json' does not exist in the folders Mitsuba's file resolver searches now and the working folder")
         from rcq.analysis import progress
         from rcq.io.scene import user_tf_files
 
-        opts = user_tf_files(opts, scene_file, "--raycast", progress.say)
+        opts = user_tf_files(opts, beside, "--raycast", progress.say, "scene" if scene_file else "scan")
     return opts
 
 
@@ -509,7 +532,7 @@ def _render_scan(args) -> int:
                           "(.mp4, .gif) have no alpha channel: leave --alpha out")
     if args.fps is not None and not args.orbit:
         raise OptionError("--fps is the frame rate of an --orbit movie; give --orbit N (or leave --fps out)")
-    raycast = _raycast(args)
+    raycast = _raycast(args, beside=args.scene)
     opts = _scan_options(args)
     if args.alpha and any(opts["background"]):
         raise OptionError("--alpha needs a black --background (the colour is un-premultiplied by the "

@@ -495,16 +495,19 @@ class RaycastOptions:
         if cache is None or cache in _TF:
             out["tf"] = None if self.tf is None else self.tf.to_json()  # the TF as built, file contents included
         if cache is None and self._values["volume_tf"] is not None:
-            # a volume's own TF file by its contents too, as the integrator's (review162: a sweep rerun after
-            # window.json of volume_tf {"box": "window.json"} was edited kept the image of the old file)
-            out["volume_tf_files"] = {}
-            for tf in self.volume_overrides().values():
+            # a volume's own TF file by its contents, as the integrator's, not by its name (review162: a sweep
+            # rerun after window.json of volume_tf {"box": "window.json"} was edited kept the old file's image; and
+            # the name, relative or absolute, as a worker is given it, changes no key)
+            table = {}
+            for shape_id, tf in self.volume_overrides().items():
                 name = str(tf.get("tf", ""))
                 if name.endswith(".json"):
                     try:
-                        out["volume_tf_files"][name] = transfer.load(self._find(name, "in 'volume_tf'")).to_json()
+                        tf = {**tf, "tf": transfer.load(self._find(name, "'tf'")).to_json()}
                     except Exception:  # noqa: BLE001 - refused at the render, which names it and why
-                        out["volume_tf_files"][name] = None
+                        tf = {**tf, "tf": [name, "not found"]}
+                table[shape_id] = tf
+            out["volume_tf"] = table
         return json.dumps(out, sort_keys=True, default=list)
 
     def volume_overrides(self) -> dict:

@@ -257,3 +257,64 @@ def test_a_sweep_rerun_after_a_volume_tf_file_was_edited_renders_again(tmp_path,
     assert np.abs(again[..., :3] - first[..., :3]).max() > 0.05
     assert cli.main([*args, "-o", "fresh"]) == 0, capsys.readouterr().err
     np.testing.assert_array_equal(again, read_exr("fresh/samples_per_voxel-1.exr"))
+
+
+def test_a_scans_preset_and_tf_file_beside_the_scan_are_found_by_the_same_rule(tmp_path, capsys, monkeypatch):
+    """``cd work && rcq render ../project/scan.npy --preset window.json`` (and ``--raycast tf=window.json``, and
+    ``rcq scene ../project/scan.npy --preset window.json -o s/scene.xml``), ``window.json`` beside the scan. Before:
+    refused (exit 2), "preset file 'window.json' does not exist" (the working folder alone, not said), and the
+    ``--raycast`` one "'window.json' does not exist in the folders Mitsuba's file resolver searches now", while a
+    scene's ``--raycast tf=`` is found beside the scene. Now each exits 0 saying "taken from beside the scan", the
+    preset's image bit for bit the one its absolute path renders and other than the ``auto`` preset's; a name in
+    neither folder is refused naming both; a bundled name (``ct-bone``) and ``window:W,L`` are no file."""
+    project, work = _project(tmp_path, monkeypatch)
+    z, y, x = np.mgrid[0:8, 0:8, 0:8] / 7.0
+    np.save(project / "scan.npy", (x * 0.6 + y * 0.4).astype(np.float32))
+    scan = ["render", "../project/scan.npy", "--res", "8"]
+    capsys.readouterr()
+    assert cli.main([*scan, "--preset", "window.json", "-o", "p.exr"]) == 0, capsys.readouterr().err
+    said = capsys.readouterr()
+    assert (f"--preset window.json: no 'window.json' in the working folder; taken from beside the scan: "
+            f"{project / 'window.json'}") in said.out + said.err, said
+    assert cli.main([*scan, "--preset", str(project / "window.json"), "-o", "abs.exr"]) == 0
+    np.testing.assert_array_equal(read_exr("p.exr"), read_exr("abs.exr"))
+    assert cli.main([*scan, "-o", "auto.exr"]) == 0
+    assert np.abs(read_exr("p.exr")[..., :3] - read_exr("auto.exr")[..., :3]).max() > 0.05
+    capsys.readouterr()
+    assert cli.main([*scan, "--raycast", "tf=window.json", "-o", "t.exr"]) == 0, capsys.readouterr().err
+    assert "--raycast tf=window.json: no 'window.json' in the working folder; taken from beside the scan" in \
+        capsys.readouterr().out
+    assert cli.main(["scene", "../project/scan.npy", "--preset", "window.json", "-o", "s/scene.xml"]) == 0
+    assert cli.main([*scan, "--preset", "nosuch.json", "-o", "n.exr"]) == 2
+    err = capsys.readouterr().err
+    assert (f"--preset nosuch.json: no preset file 'nosuch.json' in the working folder ({str(work / 'nosuch.json')!r})"
+            f" nor beside the scan ({str(project / 'nosuch.json')!r})") in err, err
+    assert cli.main([*scan, "--preset", "window:0.4,0.5", "-o", "w.exr"]) == 0, capsys.readouterr().err
+    assert "beside the scan" not in capsys.readouterr().out
+
+
+def test_a_volume_tf_files_key_is_its_contents_and_a_worker_gets_its_absolute_path(tmp_path, monkeypatch):
+    """The options' key (what a sweep's stored render is kept by) of ``volume_tf`` ``{"box": "window.json"}``:
+    before, the JSON text, so the name relative or absolute gave two keys and an edit of the file none; now the
+    file's TF: the relative and the absolute name give one key, an edit of the file (lo 0.3 -> 0.1) another. And
+    ``rcq.analysis.distribute.portable`` (the options a Dask worker in another folder is given) made the ``tf``'s
+    working-folder name absolute but left a ``volume_tf``'s as typed, which a worker elsewhere would not find;
+    now both are absolute, an entry's other options kept, an absolute or missing name left as it is."""
+    from rcq.analysis.distribute import portable
+    from rcq.options import RaycastOptions
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "window.json").write_text(_WINDOW)
+    rel = RaycastOptions(tf="linear", tf_points="0 0 0 0 0; 1 1 1 1 1", volume_tf='{"box": "window.json"}')
+    absolute = RaycastOptions(tf="linear", tf_points="0 0 0 0 0; 1 1 1 1 1",
+                              volume_tf=json.dumps({"box": str(tmp_path / "window.json")}))
+    assert rel.key() == absolute.key()
+    before = rel.key()
+    (tmp_path / "window.json").write_text(_OTHER)
+    assert RaycastOptions(tf="linear", tf_points="0 0 0 0 0; 1 1 1 1 1",
+                          volume_tf='{"box": "window.json"}').key() != before
+    got = portable({"volume_tf": json.dumps({"box": {"tf": "window.json", "tf_lo": 0.2}, "b": "window.json",
+                                             "c": "nosuch.json", "d": str(tmp_path / "x.json")})})
+    assert json.loads(got["volume_tf"]) == {"box": {"tf": str(tmp_path / "window.json"), "tf_lo": 0.2},
+                                            "b": str(tmp_path / "window.json"), "c": "nosuch.json",
+                                            "d": str(tmp_path / "x.json")}

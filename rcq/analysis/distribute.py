@@ -216,7 +216,23 @@ def portable(opts: dict | None) -> dict | None:
         return opts
     tf = opts.get("tf")
     if isinstance(tf, str) and tf.lower().endswith(".json") and not os.path.isabs(tf) and os.path.isfile(tf):
-        return {**opts, "tf": os.path.abspath(tf)}
+        opts = {**opts, "tf": os.path.abspath(tf)}
+    text = opts.get("volume_tf")  # a volume's own TF file alike (review162; its key holds the file's TF too)
+    if isinstance(text, str) and ".json" in text:
+        import json
+
+        try:
+            table = json.loads(text)
+        except json.JSONDecodeError:
+            return opts  # (refused by the options, as it is)
+        if isinstance(table, dict):
+            def here(v):
+                return isinstance(v, str) and v.lower().endswith(".json") and not os.path.isabs(v) and os.path.isfile(v)
+
+            out = {k: (os.path.abspath(v) if here(v) else {**v, "tf": os.path.abspath(v["tf"])}
+                       if isinstance(v, dict) and here(v.get("tf")) else v) for k, v in table.items()}
+            if out != table:
+                opts = {**opts, "volume_tf": json.dumps(out)}
     return opts
 
 

@@ -295,9 +295,10 @@ USER_FILE_RULE = ("a relative name given on the command line is looked for in th
                   "same bytes and refused where they differ; one found in neither is refused")
 
 
-def user_file(name: str, scene_path: str, flag: str, notice=None, what: str = "file") -> str:
+def user_file(name: str, scene_path: str, flag: str, notice=None, what: str = "file", of: str = "scene") -> str:
     """The file a relative ``name`` typed on the command line with the scene ``scene_path`` means (``flag``: how it
-    was given, ``--raycast tf=window.json``, and ``what`` it is, for the messages): the working folder's where it
+    was given, ``--raycast tf=window.json``, ``what`` it is and ``of`` what ``scene_path`` is, ``scene`` or
+    ``scan``, for the messages): the working folder's where it
     is there, else the one beside the scene (said through ``notice``), by one rule for every command and flag
     (:data:`USER_FILE_RULE`; review156 for rcq sweep's ``--param tf=``, review162 for ``rcq render``/``compare``/
     ``fit``'s ``--raycast tf=``, a ``volume_tf``'s file names and the sweep's). A name in both folders is the
@@ -314,19 +315,19 @@ def user_file(name: str, scene_path: str, flag: str, notice=None, what: str = "f
     if os.path.isfile(here) and (not os.path.isfile(beside) or os.path.realpath(here) == os.path.realpath(beside)):
         return here
     if not os.path.isfile(beside):
-        raise OptionError(f"{flag}: no {what} {name!r} in the working folder ({here!r}) nor beside the scene "
+        raise OptionError(f"{flag}: no {what} {name!r} in the working folder ({here!r}) nor beside the {of} "
                           f"({beside!r}): give its path from the working folder, or an absolute one")
     if os.path.isfile(here):
         if filecmp.cmp(here, beside, shallow=False):
             return here
         raise OptionError(f"{flag} names two different files: {here!r} in the working folder and {beside!r} beside "
-                          "the scene; give the one you mean by its absolute path (rcq's rule: " + USER_FILE_RULE + ")")
+                          f"the {of}; give the one you mean by its absolute path (rcq's rule: " + USER_FILE_RULE + ")")
     if notice is not None:
-        notice(f"{flag}: no {name!r} in the working folder; taken from beside the scene: {beside}")
+        notice(f"{flag}: no {name!r} in the working folder; taken from beside the {of}: {beside}")
     return beside
 
 
-def user_tf_files(opts: dict, scene_path: str, flag: str, notice=None) -> dict:
+def user_tf_files(opts: dict, scene_path: str, flag: str, notice=None, of: str = "scene") -> dict:
     """``opts`` (raycast options by name, as typed) with each relative ``.json`` TF file name they give, ``tf``'s
     and those of ``volume_tf``'s volumes, made the file :func:`user_file` finds (``flag``: ``--raycast`` or
     ``--param``, for the messages). A ``volume_tf`` that is not a JSON object is left for the options to refuse."""
@@ -335,7 +336,7 @@ def user_tf_files(opts: dict, scene_path: str, flag: str, notice=None) -> dict:
     out = dict(opts)
     tf = out.get("tf")
     if isinstance(tf, str) and tf.endswith(".json"):
-        found = user_file(tf, scene_path, f"{flag} tf={tf}", notice, "TF file")
+        found = user_file(tf, scene_path, f"{flag} tf={tf}", notice, "TF file", of)
         out["tf"] = tf if found == os.path.abspath(tf) else found
     text = out.get("volume_tf")
     if isinstance(text, str):
@@ -350,7 +351,7 @@ def user_tf_files(opts: dict, scene_path: str, flag: str, notice=None) -> dict:
             name = given if isinstance(given, str) else given.get("tf") if isinstance(given, dict) else None
             if not (isinstance(name, str) and name.endswith(".json")) or os.path.isabs(name):
                 continue
-            found = user_file(name, scene_path, f"{flag} volume_tf {shape_id!r}: {name}", notice, "TF file")
+            found = user_file(name, scene_path, f"{flag} volume_tf {shape_id!r}: {name}", notice, "TF file", of)
             if found != os.path.abspath(name):  # (the working folder's: the name as typed, the key unchanged)
                 table[shape_id] = found if isinstance(given, str) else {**given, "tf": found}
                 changed = True
