@@ -318,3 +318,30 @@ def test_a_volume_tf_files_key_is_its_contents_and_a_worker_gets_its_absolute_pa
     assert json.loads(got["volume_tf"]) == {"box": {"tf": str(tmp_path / "window.json"), "tf_lo": 0.2},
                                             "b": str(tmp_path / "window.json"), "c": "nosuch.json",
                                             "d": str(tmp_path / "x.json")}
+
+
+def test_a_tf_file_named_by_d_in_both_folders_is_refused(tmp_path, capsys, monkeypatch):
+    """The scene says ``tf="$t"`` (``<default name="t" value="window.json"/>``), ``window.json`` beside it, and the
+    user, in ``work/`` holding a ``window.json`` of other contents (lo 0.1, hi 0.9), gives ``-D t=window.json``.
+    Before: the one beside the scene rendered without a word (Mitsuba's resolver looks there first), where
+    ``--raycast tf=window.json`` is refused for the same two files; now refused alike (exit 2) naming both. The same
+    bytes in the working folder render (exit 0), as does the scene's own default without a ``-D`` (Mitsuba's to
+    find: beside the scene), bit for bit the image of ``--raycast tf=<absolute path>``."""
+    project, work = _project(tmp_path, monkeypatch)
+    xml = _TF_SCENE.replace('<scene version="3.0.0">',
+                            '<scene version="3.0.0">\n<default name="t" value="window.json"/>')
+    (project / "t.xml").write_text(xml.replace('<string name="tf" value="linear"/>', '<string name="tf" value="$t"/>')
+                                   .replace(_LINEAR_POINTS, ""))
+    (work / "window.json").write_text(_OTHER)
+    rc, said = _render(capsys, "../project/t.xml", "-D", "t=window.json", "-o", "two.exr")
+    assert rc == 2, said
+    assert (f"-D t=window.json names two different files: {str(work / 'window.json')!r} in the working folder and "
+            f"{str(project / 'window.json')!r} beside the scene") in said, said
+    rc, said = _render(capsys, "../project/t.xml", "-o", "own.exr")
+    assert rc == 0, said
+    (work / "window.json").write_text(_WINDOW)
+    assert _render(capsys, "../project/t.xml", "-D", "t=window.json", "-o", "same.exr")[0] == 0
+    assert _render(capsys, "../project/scene.xml", "--raycast", f"tf={project / 'window.json'}", "-o",
+                   "want.exr")[0] == 0
+    np.testing.assert_array_equal(read_exr("own.exr"), read_exr("want.exr"))
+    np.testing.assert_array_equal(read_exr("same.exr"), read_exr("want.exr"))

@@ -227,8 +227,30 @@ def _volume_names(path: str, defaults: dict) -> list[tuple[str, str, str]]:
     return out
 
 
-def check_typed_volume_files(path: str, defines: dict) -> None:
-    """Refuse a grid file name a ``-D`` (``rcq sweep``'s ``--param``) fills in the scene's ``filename`` by the rule
+def _tf_names(path: str, defines: dict) -> list[tuple[str, str, str]]:
+    """The scene file's ``<string name="tf">`` ``.json`` files as :func:`_volume_names` gives its grids (found in its
+    ``<path>`` folders, beside it, then in the working folder, as Mitsuba's resolver finds them while it loads)."""
+    import re
+
+    root = _root(path)
+    values = {d.get("name"): d.get("value") for d in root.iter("default")}
+    values.update({k: str(v) for k, v in defines.items()})
+    here = os.path.dirname(os.path.abspath(path))
+    folders = _resource_folders(root, values, here) + [here]
+    out = []
+    for el in root.iter("string"):
+        written = el.get("value", "")
+        name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), written)
+        if el.get("name") == "tf" and name.endswith(".json"):
+            found = [c for c in (os.path.join(f, name) for f in folders) if os.path.isfile(c)]
+            full = name if os.path.isabs(name) else _or_working_folder((found + [os.path.join(here, name)])[0], name)
+            out.append((full, name, written))
+    return out
+
+
+def check_typed_files(path: str, defines: dict) -> None:
+    """Refuse a grid or TF file name a ``-D`` (``rcq sweep``'s ``--param``) fills in the scene's ``filename`` or
+    ``tf`` by the rule
     of a name typed on the command line (:data:`USER_FILE_RULE`, :func:`user_file`) where Mitsuba's own would guess:
     in both the working folder and beside the scene (or its ``<path>`` folders), of different contents (Mitsuba
     takes the scene folder's without a word; the user may mean the working folder's); in neither, naming both
@@ -237,12 +259,15 @@ def check_typed_volume_files(path: str, defines: dict) -> None:
     import re
 
     here_dir = os.path.dirname(os.path.abspath(path))
-    for full, name, written in _volume_names(path, defines):
+    grids = _volume_names(path, defines)
+    for full, name, written in grids + _tf_names(path, defines):
         typed = [m for m in re.findall(r"\$(\w+)", written) if m in defines]
         if not typed or os.path.isabs(name):
             continue
         flag = "-D " + ", -D ".join(f"{k}={defines[k]}" for k in typed)
         cwd = os.path.abspath(name)
+        if not os.path.exists(full) and (full, name, written) not in grids:
+            continue  # (a TF file: the options name the folders searched)
         if not os.path.exists(full):
             _through_link(path, full)  # (a scene read through a link: said so)
             if not _resource_folders(_root(path), {**scene_defaults(path), **defines}, here_dir):
@@ -635,7 +660,7 @@ def load_scene_with(path: str, defines: dict | None = None, *, size: int | None 
     check_defines(path, defines)
     check_resource_folders(path, defines)
     _check_film_sides(path, defines)
-    check_typed_volume_files(path, defines)
+    check_typed_files(path, defines)
     vols = volume_files(path, defines)
     vols += [f for f in scene_files(path, defines) if f.endswith(".vol") and f not in vols and os.path.isfile(f)]
     for vol in vols:  # the scene's grids and those of its included files
