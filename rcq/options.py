@@ -95,7 +95,7 @@ OPTIONS: tuple[Option, ...] = (
            "file: in the XML relative to the scene (as Mitsuba finds its files: beside the scene, then the working "
            "folder); given to rcq's --raycast, --param or --reference (a `volume_tf`'s too) the working folder's, "
            "else the one beside the scene, refused where both differ (README, \"Files named relative to a "
-           "scene\"); to set_options relative to the working folder",
+           "scene\"); to set_options relative to the working folder (a name the scene's XML gave: the file it found)",
            affects=_TF),
     Option("tf_points", "string", None,
            "`\"v r g b a; ...\"`: control points of a `linear` TF, values strictly increasing (also as "
