@@ -90,6 +90,12 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
         tf_xml = (f'<string name="tf" value="window"/>\n        <float name="tf_lo" value="{tf.lo:.9g}"/>\n'
                   f'        <float name="tf_hi" value="{tf.hi:.9g}"/>\n'
                   f'        <rgb name="tf_color" value="{_vec(tf.color)}"/>\n'
+                  f'        <float name="tf_alpha" value="{tf.alpha:.9g}"/>\n'
+                  f'        <rgb name="tf_outside_color" value="{_vec(tf.outside_color)}"/>')
+    elif isinstance(tf, transfer.LevoyTF):
+        tf_xml = (f'<string name="tf" value="levoy"/>\n        <float name="tf_iso" value="{tf.iso:.9g}"/>\n'
+                  f'        <float name="tf_radius" value="{tf.radius:.9g}"/>\n'
+                  f'        <rgb name="tf_color" value="{_vec(tf.color)}"/>\n'
                   f'        <float name="tf_alpha" value="{tf.alpha:.9g}"/>')
     else:
         raise TypeError(f"scene_xml: transfer function {type(tf).__name__} has no XML form here")

@@ -1,0 +1,74 @@
+"""review166: the README's promises, run as written from a fresh install.
+
+README, "Your own data": "**Your own TF or preset** as a JSON file (`--preset my.json`, or `tf="my.json"` in a
+scene): the existing forms (`linear` points ..., `window`, `levoy`)". A scan's scene (``rcq scene`` and the
+scene ``rcq render SCAN`` renders) is written by :func:`rcq.scan.scene.scene_xml`, which had an XML form for
+the linear TF and the window's lo, hi, colour and opacity only.
+"""
+
+import numpy as np
+import pytest
+
+from rcq.io.readers import Scan
+from rcq.optics.transfer import LevoyTF, WindowTF
+from rcq.scan.scene import SceneSettings, load_scene, scene_xml
+
+
+def _scan():
+    """A 12^3 ball of value 1 in 0 (1 mm voxels): a window [0.5, 1.5] holds it, the outside class is the 0s."""
+    z, y, x = np.mgrid[0:12, 0:12, 0:12]
+    r = np.sqrt((x - 5.5) ** 2 + (y - 5.5) ** 2 + (z - 5.5) ** 2)
+    data = np.where(r < 4.0, 1.0, 0.0).astype(np.float32)
+    return Scan(data=data, spacing=np.ones(3), origin=np.zeros(3), direction=np.eye(3), source="ball.npy",
+                format="npy")
+
+
+def _options(scene):
+    return scene.integrator().renderer.options
+
+
+def test_a_levoy_preset_makes_a_scan_scene():
+    """`rcq render ct.nii.gz --preset lev.json -o x.png` with lev.json `{"type": "levoy", "iso": 500, "radius":
+    2, "color": [1, 1, 1], "alpha": 1}` (the README's `levoy` form) failed with exit 2, `rcq: error: scene_xml:
+    transfer function LevoyTF has no XML form here` (so did `rcq scene ... --preset lev.json`); now the scene
+    holds the levoy TF with its iso-value, radius, colour and opacity as given."""
+    tf = LevoyTF(iso=0.5, radius=2.0, color=(0.25, 0.5, 1.0), alpha=0.75)
+    settings = SceneSettings(res=8)
+    text = scene_xml(_scan(), "data/ball.vol", tf, settings)
+    assert '<string name="tf" value="levoy"/>' in text
+    scene = load_scene(_scan(), tf, settings)
+    assert _options(scene).tf == tf
+
+
+def test_a_window_presets_outside_colour_is_kept():
+    """A window preset `{"type": "window", "lo": 0, "hi": 2000, "color": [1, 1, 1], "alpha": 0.3,
+    "outside_color": [0, 0, 1]}` lost its `outside_color` in the scan's scene: the XML had no `tf_outside_color`,
+    so it read the default black. With `--raycast order=pre` (trilinear: the outside class's colour is
+    interpolated into the boundary) the README's own self-occlusion effect then vanished: a 32x32 render of a
+    CT ball had a mean (R, G, B) of (0.276, 0.276, 0.276) before, and (0.276, 0.276, 0.310) now, the blue of the
+    outside class showing at the border. Now the scene's TF is the one given, outside colour included, and
+    the pre-classified image is bluer than it is red."""
+    tf = WindowTF(lo=0.5, hi=1.5, color=(1.0, 1.0, 1.0), alpha=0.3, outside_color=(0.0, 0.0, 1.0))
+    settings = SceneSettings(res=16, light=0.0)
+    text = scene_xml(_scan(), "data/ball.vol", tf, settings)
+    assert '<rgb name="tf_outside_color" value="0, 0, 1"/>' in text
+    scene = load_scene(_scan(), tf, settings)
+    assert _options(scene).tf == tf
+    import mitsuba as mi
+
+    scene.integrator().set_options(order="pre")
+    img = np.array(mi.render(scene))
+    red, blue = float(img[..., 0].sum()), float(img[..., 2].sum())
+    # the white class alone gives R = B in every pixel; the blue outside class, interpolated in at the border
+    # where the opacity is not 0, adds blue only
+    assert red > 0.0
+    assert blue > red * 1.01
+
+
+@pytest.mark.parametrize("outside", [(0.0, 0.0, 0.0), (0.5, 0.25, 0.125)])
+def test_window_outside_colour_round_trips(outside):
+    """The default black outside colour is written too (explicitly, `0, 0, 0`), and any other one read back
+    exactly (values that float32 and 9 digits hold)."""
+    tf = WindowTF(lo=0.25, hi=0.75, color=(1.0, 0.5, 0.25), alpha=1.0, outside_color=outside)
+    scene = load_scene(_scan(), tf, SceneSettings(res=8))
+    assert _options(scene).tf.outside_color == outside
