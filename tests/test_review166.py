@@ -72,3 +72,20 @@ def test_window_outside_colour_round_trips(outside):
     tf = WindowTF(lo=0.25, hi=0.75, color=(1.0, 0.5, 0.25), alpha=1.0, outside_color=outside)
     scene = load_scene(_scan(), tf, SceneSettings(res=8))
     assert _options(scene).tf.outside_color == outside
+
+
+@pytest.mark.parametrize("radius", [0.0, -1.0])
+def test_a_levoy_radius_not_above_0_names_tf_radius(radius):
+    """README's option table: `tf_radius` "`levoy`: opacity falls to 0 this many voxels from the iso-surface
+    (> 0)"; README, bad input: "unknown `raycast` option, wrong value, out-of-range number: rejected, naming the
+    option and what is allowed". `<float name="tf_radius" value="0"/>` was refused as "transfer function: levoy
+    'radius' must be > 0 voxels (got 0.0)", the JSON key's name, not the option's (a window's lo > hi names
+    'tf_lo' and 'tf_hi'); now the message names 'tf_radius' too."""
+    from rcq.errors import OptionError
+    from rcq.options import RaycastOptions
+
+    with pytest.raises(OptionError) as err:
+        RaycastOptions(tf="levoy", tf_iso=0.3, tf_radius=radius)
+    assert "must be > 0" in str(err.value)
+    assert "'tf_radius'" in str(err.value)
+    assert RaycastOptions(tf="levoy", tf_iso=0.3, tf_radius=1e-3).tf.radius == 1e-3  # any radius above 0 is taken

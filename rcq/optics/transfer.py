@@ -511,9 +511,11 @@ class LevoyTF:
 
     def __post_init__(self):
         if not (_is_number(self.iso) and math.isfinite(self.iso)):
-            raise OptionError(f"transfer function: levoy 'iso' must be a finite number (got {self.iso!r})")
+            raise OptionError(f"transfer function: levoy 'iso' must be a finite number (got {self.iso!r}): the "
+                              "integrator's 'tf_iso' (a JSON TF's 'iso')")
         if not (_is_number(self.radius) and math.isfinite(self.radius) and self.radius > 0):
-            raise OptionError(f"transfer function: levoy 'radius' must be > 0 voxels (got {self.radius!r})")
+            raise OptionError(f"transfer function: levoy 'radius' must be > 0 voxels (got {self.radius!r}): the "
+                              "integrator's 'tf_radius' (a JSON TF's 'radius')")
         object.__setattr__(self, "color", tuple(_color3("color", self.color)))
         object.__setattr__(self, "alpha", float(_check_unit("alpha", self.alpha)))
         object.__setattr__(self, "iso", float(self.iso))
