@@ -138,6 +138,29 @@ def _refuse_frozen(what: str) -> None:
             "compiles nothing the second time)")
 
 
+def _refuse_nothing_to_render(scene, sensor, spp) -> None:
+    """OptionError where the rendered sensor's film has no pixels or its sample count is 0 (``spp`` 0 or not
+    given: the sampler's): Mitsuba's own render of either fails inside its kernels (Dr.Jit's "jit_var_shr(...):
+    operands have incompatible sizes" of a 0-pixel film) or kills the process (a sample count of 0 divides by
+    0: SIGFPE, exit 136), for volpath too. ``rcq render`` says the same before loading (``check_scene``);
+    here ``mi.render`` from Python does. An index out of range is left to Mitsuba's own error."""
+    if isinstance(sensor, int):
+        sensors = scene.sensors()
+        if not 0 <= sensor < len(sensors):
+            return
+        sensor = sensors[sensor]
+    if not isinstance(sensor, mi.Sensor):
+        return
+    w, h = (int(x) for x in sensor.film().crop_size())
+    if w == 0 or h == 0:
+        raise OptionError(f"raycast: image size must be positive (got {w}x{h}; the film's width and height, or its "
+                          "crop_width and crop_height)")
+    if not spp and int(sensor.sampler().sample_count()) == 0:
+        raise OptionError("raycast: the sensor's sample count is 0 (its sampler's sample_count): it must be a "
+                          "positive integer (or give mi.render(scene, spp=N)); Mitsuba's render would divide by it "
+                          "(SIGFPE)")
+
+
 def _refuse_other_variant(integrator) -> None:
     """RcqError where ``integrator`` was made in another Mitsuba variant than the current one (a session's
     ``mi.set_variant`` since): its class derives from that variant's base class, while ``mi``'s types are now
@@ -535,6 +558,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     # -- gradients --------------------------------------------------------------
     def _rays(self, scene, sensor, seed, spp):
         """The film prepared, a seeded sampler and the camera rays, as Mitsuba's AD integrators make them."""
+        _refuse_nothing_to_render(scene, sensor, spp)
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         self.renderer.sensor = sensor
@@ -839,6 +863,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             # runs twice nested, each installing its Ctrl-C handler (ScopedSignalHandler)
             _before_nested_binding()
             return super().render(scene, sensor, seed, spp, develop, evaluate)
+        _refuse_nothing_to_render(scene, sensor, spp)
         # mi.render(scene, params): a derivative of this image is asked (Mitsuba's render op holds the
         # parameters): gradients enabled on what raycast does not differentiate (the camera, an emitter)
         # refused now, as render_forward / render_backward refuse them, not after the forward render

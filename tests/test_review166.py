@@ -89,3 +89,78 @@ def test_a_levoy_radius_not_above_0_names_tf_radius(radius):
     assert "must be > 0" in str(err.value)
     assert "'tf_radius'" in str(err.value)
     assert RaycastOptions(tf="levoy", tf_iso=0.3, tf_radius=1e-3).tf.radius == 1e-3  # any radius above 0 is taken
+
+
+_SCENE = '''
+import numpy as np, mitsuba as mi, rcq
+rcq.set_variant("llvm_ad_rgb")
+
+
+def scene(width=8, sample_count=1):
+    grid = {"type": "gridvolume", "data": mi.TensorXf(np.full((4, 4, 4, 1), 0.5, np.float32))}
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast"},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": mi.ScalarTransform4f().look_at([0.5, 0.5, 3.5], [0.5, 0.5, 0.5], [0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": width, "height": width, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": sample_count}},
+        "shape": {"type": "cube", "bsdf": {"type": "null"},
+                  "to_world": mi.ScalarTransform4f().translate([0.5, 0.5, 0.5]).scale(0.5),
+                  "interior": {"type": "heterogeneous", "sigma_t": grid, "albedo": 0.0}}})
+
+
+def refusal(call):
+    """The rcq error in the chain of what ``call`` raises (mi.render raises Dr.Jit's RuntimeError, rcq's error
+    its __cause__), or None where it renders."""
+    try:
+        call()
+    except Exception as exc:  # noqa: BLE001
+        while exc is not None and not isinstance(exc, rcq.errors.RcqError):
+            exc = exc.__cause__
+        return exc
+    return None
+'''
+
+
+def _namespace():
+    ns = {}
+    exec(compile(_SCENE, "review166_scene", "exec"), ns)  # noqa: S102 - the child's script, run here too
+    return ns
+
+
+def test_a_film_of_no_pixels_is_refused_from_python():
+    """README, bad input: "image size 0 or negative: rejected (`image size must be positive`, ...)". `rcq
+    render demo -D res=0` says so, but `mi.render(scene)` from Python of a film of width and height 0 failed
+    inside Dr.Jit, "jit_var_shr(r0, r34): operands have incompatible sizes! (sizes: 0, 1)" (volpath the same).
+    Now raycast refuses it with an OptionError, the `__cause__` of mi.render's RuntimeError as its other
+    refusals are, saying the size; a one-pixel film still renders."""
+    import mitsuba as mi
+
+    ns = _namespace()
+    err = ns["refusal"](lambda: mi.render(ns["scene"](width=0)))
+    assert err is not None and "image size must be positive (got 0x0" in str(err)
+    assert ns["refusal"](lambda: mi.render(ns["scene"](width=1))) is None
+
+
+def test_a_sample_count_of_0_is_refused_not_a_crash(tmp_path):
+    """README's error table: "the scene's sample count is 0 (Mitsuba would die of SIGFPE)". From Python,
+    `mi.render(scene)` of a sensor whose sampler has `sample_count` 0 killed the process with SIGFPE (exit
+    136 from a shell, -8 here; volpath the same). Now raycast refuses it with an OptionError naming the sample
+    count; `mi.render(scene, spp=2)` of the same scene renders (mi.render's spp replaces the sampler's count).
+    A child process runs it, so that the crash before the fix fails this test rather than the test run."""
+    child = _SCENE + '''
+import mitsuba as mi
+sc = scene(sample_count=0)
+err = refusal(lambda: mi.render(sc))
+print("REFUSED:", type(err).__name__, err)
+print("WITH SPP:", refusal(lambda: mi.render(sc, spp=2)))
+'''
+    import os
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", child], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                         env=dict(os.environ))
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+    assert "REFUSED: OptionError raycast: the sensor's sample count is 0" in out.stdout
+    assert "WITH SPP: None" in out.stdout
