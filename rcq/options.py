@@ -319,7 +319,11 @@ def coerce(opt: Option, value):
         if len(rgb) != 3 or not all(math.isfinite(x) for x in rgb):
             raise _fail(name, "one or three finite numbers", value)
         if opt.lo is not None and not all(opt.lo <= x <= opt.hi for x in rgb):
-            raise _fail(name, f"one or three numbers in [{opt.lo:g}, {opt.hi:g}]", value)
+            # a string as written; numbers (a traversed mi.Color3f, NumPy's float64s) by their digits, not
+            # NumPy 2's "(np.float64(2.0), np.float64(0.0), ...)"
+            got = repr(value) if isinstance(value, str) else "(" + ", ".join(shown(x) for x in rgb) + ")"
+            raise OptionError(f"raycast: '{name}' must be one or three numbers in [{opt.lo:g}, {opt.hi:g}] (got "
+                              f"{got})")
         return tuple(rgb)
     # float, integer
     if isinstance(value, (bool, np.bool_)):  # a bool is an int to Python: <boolean ... value="true"/> would be 1

@@ -164,3 +164,21 @@ print("WITH SPP:", refusal(lambda: mi.render(sc, spp=2)))
     assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
     assert "REFUSED: OptionError raycast: the sensor's sample count is 0" in out.stdout
     assert "WITH SPP: None" in out.stdout
+
+
+def test_a_traversed_colour_out_of_range_is_said_by_its_digits():
+    """`params["integrator.tf_color"] = mi.Color3f(2, 0, 0); params.update()` was refused as "'tf_color' must
+    be one or three numbers in [0, 1] (got (np.float64(2.0), np.float64(0.0), np.float64(0.0)))", NumPy 2's
+    reprs; now "(got (2.0, 0.0, 0.0))". A string keeps its own form ("(got '1.5 0 0')")."""
+    import numpy as np
+
+    from rcq.errors import OptionError
+    from rcq.options import RaycastOptions
+
+    window = {"tf": "window", "tf_lo": 0.2, "tf_hi": 0.5}
+    with pytest.raises(OptionError) as err:
+        RaycastOptions(**window, tf_color=(np.float64(2.0), np.float64(0.0), np.float64(0.0)))
+    assert str(err.value) == "raycast: 'tf_color' must be one or three numbers in [0, 1] (got (2.0, 0.0, 0.0))"
+    with pytest.raises(OptionError) as err:
+        RaycastOptions(**window, tf_outside_color="1.5 0 0")
+    assert str(err.value).endswith("(got '1.5 0 0')")
