@@ -182,3 +182,23 @@ def test_a_traversed_colour_out_of_range_is_said_by_its_digits():
     with pytest.raises(OptionError) as err:
         RaycastOptions(**window, tf_outside_color="1.5 0 0")
     assert str(err.value).endswith("(got '1.5 0 0')")
+
+
+@pytest.mark.parametrize("body", ['{"type": "levoy", "iso": 500, "radius": 2}',
+                                  '{"units": "percentile", "tf": {"type": "linear", "points": [[0, 0, 0, 0, 0], '
+                                  '[100, 1, 1, 1, 0.5]]}}'])
+def test_a_name_after_an_rcq_json_says_it_holds_one(tmp_path, body):
+    """README: `--preset 'presets.xml#CT-Bone'` (or a ParaView export's `#NAME`) picks one preset of a file of
+    several. `--preset lev.json#x` on rcq's own JSON (a TF, or a preset wrapping one) was refused as "lev.json:
+    no ParaView preset named 'x'; it holds ''"; now it says the file holds one TF or preset, and the --preset
+    to give."""
+    from rcq.errors import OptionError
+    from rcq.scan import presets
+
+    path = tmp_path / "lev.json"
+    path.write_text(body, encoding="utf-8")
+    with pytest.raises(OptionError) as err:
+        presets.load(f"{path}#x")
+    assert "holds one rcq transfer function or preset" in str(err.value)
+    assert f"--preset {str(path)!r}" in str(err.value)
+    presets.load(str(path))  # the file itself loads

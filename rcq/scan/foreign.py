@@ -465,4 +465,10 @@ def _read(path: str, obj) -> dict:
             obj = json.load(fh)
     if isinstance(obj, dict) and "volumeProperties" in obj:
         return from_slicer_json(obj, path)
+    if name is not None and isinstance(obj, dict) and ("type" in obj or "tf" in obj):
+        # rcq's own JSON (a TF, or a preset wrapping one) given a #NAME: it holds one (before: "no ParaView preset
+        # named 'x'; it holds ''")
+        raise OptionError(f"{path}: '#{name}' picks one preset of a file of several (Slicer's presets.xml, a "
+                          f"ParaView export), but this file holds one rcq transfer function or preset: --preset "
+                          f"{path!r}")
     return from_paraview(obj, path, name)
