@@ -314,14 +314,14 @@ def coerce(opt: Option, value):
             rgb = [float(x) for x in parts]
         except (TypeError, ValueError):
             raise _fail(name, "one or three numbers", value) from None
+        # the value in a message: a string as written; numbers (a traversed mi.Color3f, NumPy's float64s) by their
+        # digits, not NumPy 2's "(np.float64(2.0), np.float64(0.0), ...)"
+        got = repr(value) if isinstance(value, (str, int, float)) else "(" + ", ".join(shown(x) for x in rgb) + ")"
         if len(rgb) == 1:
             rgb *= 3
         if len(rgb) != 3 or not all(math.isfinite(x) for x in rgb):
-            raise _fail(name, "one or three finite numbers", value)
+            raise OptionError(f"raycast: '{name}' must be one or three finite numbers (got {got})")
         if opt.lo is not None and not all(opt.lo <= x <= opt.hi for x in rgb):
-            # a string as written; numbers (a traversed mi.Color3f, NumPy's float64s) by their digits, not
-            # NumPy 2's "(np.float64(2.0), np.float64(0.0), ...)"
-            got = repr(value) if isinstance(value, str) else "(" + ", ".join(shown(x) for x in rgb) + ")"
             raise OptionError(f"raycast: '{name}' must be one or three numbers in [{opt.lo:g}, {opt.hi:g}] (got "
                               f"{got})")
         return tuple(rgb)

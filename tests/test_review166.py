@@ -169,7 +169,8 @@ print("WITH SPP:", refusal(lambda: mi.render(sc, spp=2)))
 def test_a_traversed_colour_out_of_range_is_said_by_its_digits():
     """`params["integrator.tf_color"] = mi.Color3f(2, 0, 0); params.update()` was refused as "'tf_color' must
     be one or three numbers in [0, 1] (got (np.float64(2.0), np.float64(0.0), np.float64(0.0)))", NumPy 2's
-    reprs; now "(got (2.0, 0.0, 0.0))". A string keeps its own form ("(got '1.5 0 0')")."""
+    reprs; now "(got (2.0, 0.0, 0.0))", and a NaN one "(got (nan, 0.5, 0.0))". A string keeps its own form
+    ("(got '1.5 0 0')"), a number its own (1.5)."""
     import numpy as np
 
     from rcq.errors import OptionError
@@ -180,8 +181,17 @@ def test_a_traversed_colour_out_of_range_is_said_by_its_digits():
         RaycastOptions(**window, tf_color=(np.float64(2.0), np.float64(0.0), np.float64(0.0)))
     assert str(err.value) == "raycast: 'tf_color' must be one or three numbers in [0, 1] (got (2.0, 0.0, 0.0))"
     with pytest.raises(OptionError) as err:
+        RaycastOptions(**window, tf_color=(np.float64(np.nan), np.float64(0.5), np.float64(0.0)))
+    assert str(err.value) == "raycast: 'tf_color' must be one or three finite numbers (got (nan, 0.5, 0.0))"
+    with pytest.raises(OptionError) as err:
         RaycastOptions(**window, tf_outside_color="1.5 0 0")
     assert str(err.value).endswith("(got '1.5 0 0')")
+    with pytest.raises(OptionError) as err:
+        RaycastOptions(**window, tf_color="1 2")
+    assert str(err.value).endswith("(got '1 2')")
+    with pytest.raises(OptionError) as err:
+        RaycastOptions(**window, tf_color=1.5)
+    assert str(err.value).endswith("in [0, 1] (got 1.5)")
 
 
 @pytest.mark.parametrize("body", ['{"type": "levoy", "iso": 500, "radius": 2}',
