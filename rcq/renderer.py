@@ -1622,7 +1622,7 @@ class VolumeRenderer:
             # the environment's single scattering (a seed per ray from the sampler: the replay of
             # backward() draws the same directions from its clone's state)
             plans = [self._with_environment(plans[0], scene, ray, sampler, active)]
-        else:  # several volumes: one seed per ray for all of them (each sample hashes its own position)
+        else:  # several volumes: one seed per ray for all of them (each sample names itself by its piece and index)
             env = [self.scattering(scene, p.grid) if p.source is not None else None for p in plans]
             seed = None
             if sampler is not None and any(sc is not None and sc.environment for sc in env):

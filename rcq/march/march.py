@@ -55,8 +55,8 @@ class MarchPlan:
     """What :func:`march` needs for one configuration (host-side, not loop state).
 
     ``classify(p, x, V)``: colour and opacity (TF modes other than
-    pre-integrated); ``table``: the pre-integration table; ``source(x, wi)``:
-    the single-scattering source (physical mode); ``compositor``: see
+    pre-integrated); ``table``: the pre-integration table; ``source(x, wi, sample)``:
+    the single-scattering source (physical mode; ``sample``: the march sample's ``(piece, j)``); ``compositor``: see
     :mod:`rcq.optics.composite`; ``skipper``: block flags, or None.
     """
 
@@ -187,9 +187,10 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     if replay is not None:
         acc = replay.wrap(acc)
     taken = mi.Float(0.0)
-    for a0, o0, length in (reversed(frames) if comp.reverse else frames):
+    order = list(enumerate(frames))
+    for piece, (a0, o0, length) in (reversed(order) if comp.reverse else order):
         acc, steps = _march_interval(plan, acc, a0, b, o0, d, mi.Float(0.0), length, active & (length > 0.0),
-                                     jitter, replay)
+                                     jitter, replay, piece)
         taken += steps
     if replay is not None:
         acc = replay.unwrap(acc)
@@ -217,12 +218,13 @@ def march_volumes(plans: list, o, d, maxt, active, pieces, background=None, jitt
     active = mi.Bool(active)
     acc = comp.init(dr.width(o), background)
     taken = mi.Float(0.0)
-    for t0, t1, which in (reversed(pieces) if comp.reverse else pieces):
+    order = list(enumerate(pieces))
+    for piece, (t0, t1, which) in (reversed(order) if comp.reverse else order):
         for v, plan in enumerate(plans):
             here = active & (which == v)
             a0, o0, length = _from_entry(plan.grid.to_local, o, d, t0, t1, here)
             acc, steps = _march_interval(plan, acc, a0, dirs[v], o0, d, mi.Float(0.0), length,
-                                         here & (length > 0.0), jitter)
+                                         here & (length > 0.0), jitter, piece=piece)
             taken += steps
     if keep is not None:
         keep["acc"], keep["compositor"] = acc, comp
@@ -290,8 +292,12 @@ READ_AHEAD = True
 
 
 @dr.syntax
-def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, replay=None):
+def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, replay=None, piece: int = 0):
     """One interval [t0, t1] of the rays (unit-cube frame ``a + t b``, world ``o + t d``), composited onto ``acc``.
+
+    ``piece``: the interval's index among the ray's pieces (in ray order; 0 for the grid's box): with the
+    segment's index j, ``(piece, j)`` names each march sample of a ray for the single-scattering source's random
+    numbers (:func:`rcq.march.scatter.sample_rng`), the same in the replay and wherever the scene is placed.
 
     With ``replay``, the segment's optical depth and colour are computed with
     gradients resumed and composited by the replay's step, which
@@ -396,7 +402,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
                                                     replay is not None and replay.cells is not None,
                                                     (value_of, v) if ahead else None,
                                                     replay is not None and replay.tf is not None,
-                                                    table_depth, partial)
+                                                    table_depth, partial, (piece, j))
         if replay_step is not None:
             acc = replay_step(acc, tau, color, after)
         else:
@@ -414,11 +420,12 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
 
 def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length, t_mid, v_carried, reverse,
              sigma_scale, inv_h, dt, corrected, h, replaying, cells=False, ahead=None, tf_explicit=False,
-             table_depth=None, partial=None):
+             table_depth=None, partial=None, sample=None):
     """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
 
     ``ahead``: ``(value_of, v)`` when the march read the segment's value ahead: the classifier's
-    ``from_value`` (None in physical mode) and the value.
+    ``from_value`` (None in physical mode) and the value. ``sample``: ``(piece, j)``, the march sample's name
+    along its ray (:func:`_march_interval`), handed to the single-scattering source.
 
     Replaying, the pre-integrated front value is the carried one (the primal's
     bits) with the gradient of its own lookup added: the state stays detached;
@@ -479,8 +486,8 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
             x = dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o))
             if replaying:
                 with dr.suspend_grad():
-                    color = source(x, V)
-                after = lambda w_c, x=x: source.backward(x, V, w_c)  # noqa: E731
+                    color = source(x, V, sample)
+                after = lambda w_c, x=x: source.backward(x, V, w_c, sample)  # noqa: E731
             else:
-                color = source(x, V)
+                color = source(x, V, sample)
     return tau, color, alpha, v_carried, after

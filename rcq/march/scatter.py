@@ -59,12 +59,17 @@ The random numbers come from the sampler Mitsuba passes to ``sample()``,
 which cannot be called inside the recorded march (its state would have to be
 loop state of a loop this module does not own): each ray draws a 64-bit
 seed from it before the march, and every march sample seeds a PCG32
-(:func:`point_rng`) with that seed as its stream and a hash of its own
-position's float bits as its state, so that every sample of the ray gets
-fresh directions (independent in practice, the same in a re-render with the
-same seed). :func:`with_environment` takes the drawing as a function of the
-point, so the float64 twin (:func:`rcq.march.scatter_ref.source_ref`) and
-its tests can hand both the same directions.
+(:func:`sample_rng`) with that seed as its stream and, as its state, TEA of the
+seed and the sample's name along the ray: ``(piece, j)``, its interval's index
+among the ray's pieces and its segment's index there (:func:`rcq.march.march._march_interval`),
+so that every sample of the ray gets fresh directions (independent in practice,
+the same in a re-render with the same seed and in the adjoint's replay). The name
+is no function of where the sample lies: a scene translated by 1e3, or a medium
+moved by an ulp, draws the same numbers (review163: each sample hashed its world
+point's float bits before, and a scene translated by 1e3 rendered another noise
+realization, pixels up to 10 % apart at 4 spp). :func:`with_environment` takes the
+drawing as a function of the point and the sample, so the float64 twin
+(:func:`rcq.march.scatter_ref.source_ref`) and its tests can hand both the same directions.
 """
 
 from __future__ import annotations
@@ -542,7 +547,7 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit
     alb_at = _albedo_fn(albedo, medium, albedo_ad)
     shadow = make_shadow(grid, dt, exit, exact)
 
-    def source(x, wi):
+    def source(x, wi, sample=None):
         J = dr.zeros(mi.Color3f, dr.width(x))
         for light in lights:
             L, E = light.at(x)
@@ -554,7 +559,7 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit
             J += hg(dr.dot(wi, L), g) * T_l * E
         return J * alb_at(x)
 
-    def backward(x, wi, w_c):
+    def backward(x, wi, w_c, sample=None):
         """Reverse mode: back-propagate ``w_c . J(x, wi)`` through the shadow marches (J detached).
 
         d(w_c . J)/d tau_k = -(w_c . alb p E_l) T_l for every segment k of light l's shadow ray; with
@@ -629,18 +634,29 @@ def samples_directions(env) -> bool:
     return True
 
 
-def point_rng(seed, x):
-    """A PCG32 for each march sample: stream ``seed`` (``mi.UInt64``, one per ray, from the sampler),
-    state a hash of the float bits of the world point x (the sample's own, so every sample of a ray
-    differs)."""
-    bits = [dr.reinterpret_array(mi.UInt32, mi.Float(c)) for c in (x.x, x.y, x.z)]
-    h = bits[0] * 0x9E3779B1 ^ bits[1] * 0x85EBCA77 ^ bits[2] * 0xC2B2AE3D
-    h ^= h >> 16  # a murmur-style finalizer: nearby floats spread over all 32 bits
-    h *= 0x7FEB352D
-    h ^= h >> 15
-    h *= 0x846CA68B
-    h ^= h >> 16
-    return mi.PCG32(dr.width(h), mi.UInt64(h), seed)
+#: TEA's rounds for a march sample's PCG32 state (Mitsuba's own samplers seed theirs by 4: ``PCG32Sampler::seed``)
+TEA_ROUNDS = 4
+
+
+def sample_rng(seed, sample):
+    """A PCG32 for each march sample: stream ``seed`` (``mi.UInt64``, one per ray, from the sampler), state the
+    64 bits of TEA (``mi.sample_tea_32``, as Mitsuba's samplers seed theirs from the seed and the sample's index)
+    of the seed's two halves, the low one xor the segment's index j, the high one xor the piece's index times an
+    odd constant. ``sample``: ``(piece, j)``, the march sample's name along its ray (``piece`` a Python int, ``j``
+    a ``mi.Float`` holding an integer, :func:`rcq.march.march._march_interval`).
+
+    TEA is a bijection of its 64 bits, so that the samples of one ray, whose names differ, get distinct states; and
+    nothing here is a function of the sample's position, so a scene translated by 1e3 or a medium moved by an ulp
+    draws the same numbers for the same sample of the same ray (review163: a hash of the world point's float bits
+    before)."""
+    piece, j = sample
+    seed = mi.UInt64(seed)
+    lo = mi.UInt32(seed & 0xFFFFFFFF) ^ mi.UInt32(j)
+    hi = mi.UInt32(seed >> 32) ^ mi.UInt32((int(piece) * 0x9E3779B1) & 0xFFFFFFFF)
+    v0, v1 = mi.sample_tea_32(lo, hi, TEA_ROUNDS)
+    rng = mi.PCG32()
+    rng.seed(mi.UInt64(v0) | (mi.UInt64(v1) << 32), seed)
+    return rng
 
 
 def ray_seed(sampler, active):
@@ -658,7 +674,7 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool 
     a constant or an emitter without ``sample_direction``, :func:`samples_directions`): the environment's
     single-scattering source at a point is albedo times the sum over directions of weight times
     the shadow transmittance along w. ``next_2d()``: uniform ``mi.Point2f`` in [0, 1)^2 (a
-    sampler's or :func:`point_rng`'s). ``o`` is the reference point of the emitter's sampling,
+    sampler's or :func:`sample_rng`'s). ``o`` is the reference point of the emitter's sampling,
     which for an environment fixes only ``ds.p``, not the direction.
     """
     width = dr.width(wi)
@@ -702,12 +718,16 @@ def env_directions(env, wi, o, g: float, next_2d, k: int, active, sampled: bool 
 
 
 def env_draw(env, g: float, k: int, seed, active):
-    """draw(x, wi): :func:`env_directions` at the march sample x with its own :func:`point_rng`."""
+    """draw(x, wi, sample): :func:`env_directions` at the march sample x with its own :func:`sample_rng`
+    (``sample``: its ``(piece, j)`` along the ray)."""
 
     sampled = samples_directions(env)  # probed here, outside the march's recorded loop
 
-    def draw(x, wi):
-        rng = point_rng(seed, x)
+    def draw(x, wi, sample):
+        if sample is None:
+            raise ValueError("the environment's single scattering draws its directions from the march sample's "
+                             "(piece, j) along its ray: call the source with its sample")
+        rng = sample_rng(seed, sample)
         return env_directions(env, wi, x, g, lambda: mi.Point2f(rng.next_float32(), rng.next_float32()), k,
                               active, sampled)
 
@@ -716,27 +736,28 @@ def env_draw(env, g: float, k: int, seed, active):
 
 def with_environment(source, grid: Grid, draw, albedo: float, dt,
                      exit: ShapeExit | MediaExit | None = None, medium=None, albedo_ad=None, exact: bool = True):
-    """J(x, wi) of ``source`` plus the environment's in-scattered light along the directions
-    ``draw(x, wi)`` gives (:func:`env_draw`; a list of (w, weight)), each with a shadow march from x.
+    """J(x, wi, sample) of ``source`` plus the environment's in-scattered light along the directions
+    ``draw(x, wi, sample)`` gives (:func:`env_draw`; a list of (w, weight)), each with a shadow march from x.
     ``medium``, ``albedo_ad``, ``exact``: as :func:`make_source`'s."""
     alb_at = _albedo_fn(albedo, medium, albedo_ad)
     shadow = make_shadow(grid, dt, exit, exact)
 
-    def env_source(x, wi):
-        J = source(x, wi)
+    def env_source(x, wi, sample=None):
+        J = source(x, wi, sample)
         J_env = dr.zeros(mi.Color3f, dr.width(x))
-        for w, weight in draw(x, wi):
+        for w, weight in draw(x, wi, sample):
             J_env += weight * shadow(x, w, mi.Float(dr.inf))
         return J + J_env * alb_at(x)
 
-    def backward(x, wi, w_c):
+    def backward(x, wi, w_c, sample=None):
         """Reverse mode: ``source``'s, then the environment's shadow marches along the same directions
-        (``draw`` is deterministic in x and the ray's seed): d(w_c . J)/d tau_k = -(w_c . alb W) T."""
+        (``draw`` is deterministic in the ray's seed and the sample's (piece, j)): d(w_c . J)/d tau_k =
+        -(w_c . alb W) T."""
         if hasattr(source, "backward"):
-            source.backward(x, wi, w_c)
+            source.backward(x, wi, w_c, sample)
         alb = alb_at(x)
         K = dr.zeros(mi.Color3f, dr.width(x))
-        for w, weight in draw(x, wi):
+        for w, weight in draw(x, wi, sample):
             T = shadow(x, w, mi.Float(dr.inf))
             shadow(x, w, mi.Float(dr.inf), weight=-dr.sum(w_c * weight * alb) * T)
             if albedo_ad is not None:

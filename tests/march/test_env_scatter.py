@@ -108,23 +108,26 @@ def test_env_weights_are_unbiased(tmp_path, kind, g):
         np.testing.assert_allclose(np.broadcast_to(total, (n, 3)), np.tile([0.2, 0.3, 0.4], (n, 1)), rtol=1e-5)
 
 
-def test_point_rng_gives_every_sample_fresh_uniform_numbers():
-    # One ray's samples (points a voxel apart, and a float32 ulp apart: ties of nearly equal
-    # positions) under one seed: uniform, uncorrelated from one sample to the next, and another
-    # seed gives other numbers at the same points.
+def test_sample_rng_gives_every_sample_fresh_uniform_numbers():
+    # One ray's samples (its segments j = 0, 1, ... of its first piece) under one seed: uniform, uncorrelated from
+    # one sample to the next; the same segments of its second piece, and of another ray's seed (one bit apart),
+    # give other numbers; the same (seed, piece, j) gives the same numbers (the adjoint's replay draws them again).
     from scipy import stats
 
     n = 20000
-    t = np.arange(n, dtype=np.float32) * np.float32(1e-3)
-    t[1] = np.nextafter(t[0], np.float32(1))  # one ulp from the first
-    x = mi.Point3f(mi.Float(0.1 + 0.3 * t), mi.Float(-0.2 + 0.5 * t), mi.Float(0.4 - 0.2 * t))
+    j = mi.Float(np.arange(n, dtype=np.float32))
     seed = mi.UInt64(0x1234567890ABCDEF)
-    u = np.array(scatter.point_rng(seed, x).next_float32(), np.float64)
-    u2 = np.array(scatter.point_rng(mi.UInt64(0x1234567890ABCDEE), x).next_float32(), np.float64)
-    assert stats.kstest(u, "uniform").pvalue > 1e-4
+    u = np.array(scatter.sample_rng(seed, (0, j)).next_float32(), np.float64)
+    again = np.array(scatter.sample_rng(seed, (0, j)).next_float32(), np.float64)
+    u1 = np.array(scatter.sample_rng(seed, (1, j)).next_float32(), np.float64)
+    u2 = np.array(scatter.sample_rng(mi.UInt64(0x1234567890ABCDEE), (0, j)).next_float32(), np.float64)
+    assert np.array_equal(u, again)
+    for v in (u, u1, u2):
+        assert stats.kstest(v, "uniform").pvalue > 1e-4
     assert abs(np.corrcoef(u[:-1], u[1:])[0, 1]) < 0.03  # 4 standard errors of n = 20000
-    assert abs(np.corrcoef(u, u2)[0, 1]) < 0.03
-    assert u[0] != u[1] and np.mean(u == u2) < 1e-3
+    assert abs(np.corrcoef(u, u1)[0, 1]) < 0.03 and abs(np.corrcoef(u, u2)[0, 1]) < 0.03
+    assert np.mean(u == u1) < 1e-3 and np.mean(u == u2) < 1e-3
+    assert len(np.unique(u)) > 0.99 * n  # (float32's 2^23 values: a few ties by chance, 24 expected)
 
 
 def _sphere_scene(rng):
@@ -151,7 +154,7 @@ def test_source_matches_twin(rng, exit):
     ex = None if exit == "grid box" else scatter.ShapeExit(sc, grid.shape, grid.medium)
     src = scatter.make_source(grid, lights, 0.7, 0.4, mi.Float(dt), exit=ex)
     given = [(_v(w), mi.Color3f(*np.asarray(c, np.float32).T)) for w, c in dirs]
-    src = scatter.with_environment(src, grid, lambda x, wi: given, 0.7, mi.Float(dt), ex)
+    src = scatter.with_environment(src, grid, lambda x, wi, sample: given, 0.7, mi.Float(dt), ex)
     ours = _np(src(mi.Point3f(*x.T.astype(np.float32)), _v(wi)))
     ref = source_ref(grid, x, wi, 0.7, 0.4, dt, lights, dirs, sphere=None if ex is None else ((0, 0, 0), 0.8))
     # float32 positions and segment ends against float64: a segment count may differ by one at
@@ -176,7 +179,7 @@ def test_march_with_environment_matches_twin(rng):
     given = [(_v(w), mi.Color3f(*np.asarray(c, np.float32).T)) for w, c in dirs]
     # the same directions at every sample of a ray, so that the twin can be handed them
     src = scatter.with_environment(scatter.make_source(grid, (), 0.8, 0.0, mi.Float(dt)), grid,
-                                   lambda x, wi: given, 0.8, mi.Float(dt))
+                                   lambda x, wi, sample: given, 0.8, mi.Float(dt))
     comp = composite.make(opts.compositing, opts.accumulation_bits, opts.rounding, opts.termination, True)
     C, T, _ = march(MarchPlan(grid, opts, comp, source=src), mi.Point3f(*o.T.astype(np.float32)), _v(d),
                     mi.Float(np.inf), True)
