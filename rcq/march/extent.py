@@ -50,7 +50,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.march.intervals import local_ray, local_ray64
+from rcq.march.intervals import local_ray, unit_box_interval
 from rcq.volume.grid import _constant_key, _constvolume_box, shape_bbox
 
 
@@ -389,14 +389,45 @@ def _box_interval(lo: np.ndarray, hi: np.ndarray, ray, exact: bool = False):
     (:func:`rcq.march.intervals.unit_box_interval`: an axis the ray is parallel to admits every t or none);
     ``exact``: in float64 (float64 arrays, :func:`rcq.march.intervals.local_ray64`: a camera D box sizes away
     rounded the float32 clip to float32's ulp of D, review146)."""
+    return _frame_interval(_box_frame(lo, hi), ray, exact)
+
+
+def _box_frame(lo: np.ndarray, hi: np.ndarray) -> tuple:
+    """``(to_local, scale, offset)``: the world box ``[lo, hi]``'s unit frame, a diagonal map ``x * scale + offset``
+    (NumPy, float64), as the 4x4 matrix of :func:`rcq.march.intervals.local_ray` and as its diagonal and
+    translation."""
     to_local = np.eye(4)
     to_local[:3, :3] = np.diag(1.0 / np.maximum(hi - lo, 1e-30))
     to_local[:3, 3] = -lo * np.diag(to_local)[:3]
-    if exact:
-        _, _, t_in, t_out = local_ray64(to_local, ray.o, ray.d)
-    else:
+    return to_local, np.diag(to_local)[:3].copy(), to_local[:3, 3].copy()
+
+
+def _frame_interval(frame: tuple, ray, exact: bool):
+    """:func:`_box_interval` of the box's unit frame ``frame`` (:func:`_box_frame`). ``exact``: the ray's unit-frame
+    origin and direction formed as :func:`rcq.march.intervals.local_ray64` forms them, its diagonal terms alone
+    (review163: its off-diagonal products are zeros that add nothing, ``o_i s_i + 0 + 0 + c_i`` is ``o_i s_i + c_i``
+    for every finite origin, so the same bits in a third of the float64 operations)."""
+    to_local, scale, offset = frame
+    if not exact:
         _, _, _, t_in, t_out = local_ray(to_local, ray.o, ray.d)
+        return t_in, t_out
+    F64 = dr.float64_array_t(mi.Float)
+    a = [F64(ray.o[i]) * float(scale[i]) + float(offset[i]) for i in range(3)]
+    b = [F64(ray.d[i]) * float(scale[i]) for i in range(3)]
+    _, t_in, t_out = unit_box_interval(a, b)
     return t_in, t_out
+
+
+def _cached_frame(grid, key, make) -> tuple:
+    """The box frame ``make()`` (:func:`_box_frame`) kept on ``grid`` under ``key`` (review163: built at every call
+    of :func:`medium_box`, three and more a frame). The grid is the renderer's, rebuilt where its key changes: new
+    data, a shape moved or resized by ``params.update()`` (its ``bbox()``, :meth:`rcq.renderer.VolumeRenderer.grids`),
+    another scene; a grid rebound to new data of the same gridvolume (:func:`rcq.volume.grid._rebound`) starts
+    with none."""
+    frames = grid._box_frames
+    if key not in frames:
+        frames[key] = make()
+    return frames[key]
 
 
 #: how many float32 ulps of its coordinates a homogeneous medium's box (its shapes' float32 ``bbox()``) is widened by
@@ -437,22 +468,29 @@ def medium_box(medium, shapes, ray, exact: bool = False, grid=None):
     ``exact``: the slab test in float64 (review146; a medium whose sigma_t is no volume rcq reads keeps
     Mitsuba's float32 test). ``grid``: the renderer's grid of ``medium``, whose box is read once
     (:func:`grid_aabb`); None (or another medium's grid): read here."""
+    mine = grid is not None and grid.medium is not None and grid.medium.ptr == medium.ptr
     if not medium.is_homogeneous() or not shapes:
         box = None
         if not medium.is_homogeneous():
-            mine = grid is not None and grid.medium is not None and grid.medium.ptr == medium.ptr
             box = grid_aabb(grid) if mine else medium_aabb(medium)
         if box is None:  # no volume rcq reads (its box Mitsuba's alone): its test, the mask kept
             hit, t_in, t_out = medium.intersect_aabb(ray)
             return dr.select(hit, t_in, dr.inf), dr.select(hit, t_out, -dr.inf)
-        return _box_interval(*box, ray, exact)
-    lo = np.min([np.array(shape_bbox(sh).min, np.float64) for sh in shapes], axis=0)
-    hi = np.max([np.array(shape_bbox(sh).max, np.float64) for sh in shapes], axis=0)
-    if exact:  # the float32 box widened past its rounding (review157)
-        lo, hi = _widened(lo, hi)
+        frame = _cached_frame(grid, "aabb", lambda: _box_frame(*box)) if mine else _box_frame(*box)
+        return _frame_interval(frame, ray, exact)
+
+    def homogeneous_frame():
+        lo = np.min([np.array(shape_bbox(sh).min, np.float64) for sh in shapes], axis=0)
+        hi = np.max([np.array(shape_bbox(sh).max, np.float64) for sh in shapes], axis=0)
+        if exact:  # the float32 box widened past its rounding (review157)
+            lo, hi = _widened(lo, hi)
+        return _box_frame(lo, hi)
+
     # the slab test in the box's unit frame (BoundingBox3f.ray_intersect takes only the first variant's
     # rays in Mitsuba 3.9.1's bindings: refused in a spectral variant after an RGB one)
-    return _box_interval(lo, hi, ray, exact)
+    key = ("shapes", tuple(sh.ptr for sh in shapes), bool(exact))
+    frame = _cached_frame(grid, key, homogeneous_frame) if mine else homogeneous_frame()
+    return _frame_interval(frame, ray, exact)
 
 
 def medium_intervals(scene, shape, medium, o, d, maxt, active, inside0=False, k_max: int | None = None,
