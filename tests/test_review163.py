@@ -81,13 +81,15 @@ def _data() -> np.ndarray:
     return np.maximum(0.0, 1.0 - (x * x + y * y + z * z) / R ** 2).astype(np.float32)
 
 
-def _scene(s: float, shape: str = "cube", res: int = 16, spp: int = 4):
+def _scene(s: float, shape: str = "cube", res: int = 16, spp: int = 4, dx: float = 0.0):
+    """The scene translated by (s, s, s); ``dx``: the medium alone (its shape and grid) moved by dx along x besides."""
     T = mi.ScalarTransform4f().translate([s, s, s])
+    M = mi.ScalarTransform4f().translate([s + dx, s, s])
     medium = {"type": "heterogeneous", "albedo": ALBEDO, "scale": SCALE, "phase": {"type": "hg", "g": G},
               "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(_data()[..., None]),
-                          "to_world": T @ mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}
-    body = ({"type": "cube", "to_world": T} if shape == "cube" else
-            {"type": "sphere", "center": [s, s, s], "radius": 0.875})
+                          "to_world": M @ mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}
+    body = ({"type": "cube", "to_world": M} if shape == "cube" else
+            {"type": "sphere", "center": [s + dx, s, s], "radius": 0.875})
     return mi.load_dict({
         "type": "scene", "integrator": {"type": "raycast", "jitter": True},
         "sensor": {"type": "perspective", "fov": 40,
@@ -106,16 +108,29 @@ def _half_ulp(magnitude: float) -> float:
     return float(np.spacing(np.float32(magnitude))) / 2
 
 
+#: the camera samples' float32 rounding against their twin's (the module's derivation), world units
+EPS_CAMERA = math.sqrt(3) * 4 * 2.0 ** -24 * 2
+H = 2.0 / N  # the voxel's side, world units
+
+
+def _eps_shadow(s1: float, s2: float) -> float:
+    """How far a shadow ray's samples lie from their twin's by float32 rounding, the scenes at s1 and s2 (each
+    scene's largest coordinate is its box's far face, |s| + 1)."""
+    return math.sqrt(3) * sum(2 * _half_ulp(abs(s) + 1.0) + 2.0 ** -23 for s in (s1, s2))
+
+
 def _bound(s1: float, s2: float) -> float:
     """The largest change of a pixel between the scene at s1 and at s2 (the module's derivation)."""
+    return _bound_for(_eps_shadow(s1, s2), EPS_CAMERA)
+
+
+def _bound_for(eps_s: float, eps_c: float) -> float:
+    """The largest change of a pixel where the shadow rays' samples move by at most ``eps_s`` against the medium
+    and the camera's by at most ``eps_c`` (world units), the random numbers the same."""
     data = _data().astype(np.float64)
-    h = 2.0 / N
+    h = H
     D = [np.abs(np.diff(data, axis=a)).max() for a in range(3)]
     lip = math.sqrt(sum(d * d for d in D)) / h
-    # each scene's largest coordinate: the box's far face (|s| + 1); below 4 at the origin
-    e = [2 * _half_ulp(abs(s) + 1.0) + 2.0 ** -23 for s in (s1, s2)]
-    eps_s = math.sqrt(3) * sum(e)
-    eps_c = math.sqrt(3) * 4 * 2.0 ** -24 * 2
     l_max = 2 * (R + h * math.sqrt(3)) + 2 * h
     d_sigma = 1e-6
     d_tau = SCALE * (lip * eps_s + 2 * d_sigma) * l_max
@@ -258,3 +273,26 @@ def test_the_diagonal_slab_test_is_the_full_products_bits(rng):
             a, b = np.array(a, np.float64), np.array(b, np.float64)
             assert np.isfinite(a).sum() > n // 4  # rays that hit
             np.testing.assert_array_equal(a.view(np.uint64), b.view(np.uint64))
+
+
+def test_a_medium_moved_by_one_ulp_draws_the_same_noise():
+    """A user moves the medium alone (its sphere and its grid) by one float32 ulp of its coordinates, 2^-23 along x
+    (a finite difference in its position), the camera and the lights where they were. Before, the camera's samples,
+    now an ulp off in the medium's frame, hashed other bits: the image was another noise realization, 4.3e-2 apart
+    (16x16, 4 spp). Now each sample keeps its (piece, j) and its numbers: 3.0e-7 apart, within the bound of the
+    module's derivation (1.35e-4, mostly its float32 allowances) with the samples moved against the medium by the
+    move itself and the shift of the piece's entry along the ray: delta (1 + 1 / cos), cos >= sqrt(1 - (r_s /
+    0.875)^2) for a ray that reaches the blob's support (r_s = R + h sqrt3; rays that do not meet only sigma_t = 0
+    and are unchanged), plus float32's rounding of the points at the origin. Another seed is over 100 times the
+    bound away."""
+    delta = 2.0 ** -23
+    assert float(np.float32(-1.0 + delta)) == -1.0 + delta  # the grid's corner moves exactly
+    a = np.array(mi.render(_scene(0.0, "sphere"), seed=3), np.float64)
+    b = np.array(mi.render(_scene(0.0, "sphere", dx=delta), seed=3), np.float64)
+    r_s = R + H * math.sqrt(3)
+    shift = delta * (1 + 1 / math.sqrt(1 - (r_s / 0.875) ** 2))
+    bound = _bound_for(shift + _eps_shadow(0.0, 0.0), shift + EPS_CAMERA)
+    diff = np.abs(a - b).max()
+    print(f"medium moved by {delta:.3g}: max |diff| {diff:.3g}, bound {bound:.3g}")
+    assert diff <= bound, (diff, bound)
+    assert np.abs(np.array(mi.render(_scene(0.0, "sphere"), seed=4), np.float64) - a).max() > 100 * bound

@@ -108,7 +108,7 @@ class Grid:
     _aabb: tuple | None = field(default=None, repr=False)
     #: the medium's box's unit frames (:func:`rcq.march.extent._box_frame`) by what they were made of, kept for this
     #: grid (:func:`rcq.march.extent._cached_frame`)
-    _box_frames: dict = field(default_factory=dict, repr=False)
+    _box_frames: dict = field(default_factory=dict, repr=False, compare=False)
 
     def value_range(self) -> tuple[float, float]:
         """The data's (min, max) as floats, computed once (the data of a grid are not changed in place:
