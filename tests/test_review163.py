@@ -5,16 +5,17 @@ point light), then the same scene translated by 1000 (camera, medium shape, grid
 have no position), or moved by one float32 ulp (a finite difference in a position, an A/B comparison). Each march
 sample's random stream, from which the environment's directions are drawn, was seeded by a hash of its world point's
 float bits (``point_rng``): the translated scene drew other directions everywhere and rendered another noise
-realization, pixels 4.9e-2 apart at 16x16, 4 spp, where the means agree. Now the state is TEA of the ray's seed and
+realization, pixels 4.0e-2 apart at 16x16, 4 spp, where the means agree. Now the state is TEA of the ray's seed and
 the sample's name along its ray, (piece, segment index) (:func:`rcq.march.scatter.sample_rng`), which the adjoint's
-replay has too: the two renders differ by what float32 rounds differently at 1000, 4.3e-5 here, within the bound
-derived below (4.5e-3); before, 4.9e-2. Numbers measured on llvm_ad_rgb.
+replay has too: the two renders differ by what float32 rounds differently at 1000, 9.0e-6 here, within the bound
+derived below (4.5e-3); before, 4.0e-2. Numbers measured on llvm_ad_rgb.
 
 **The bound.** The scene is built so that float32 rounds its positions alike wherever possible: the camera origin
-(1.25, 1.5, 3.5) + s, the point light at (2.5, 2, 3) + s, the grid's box [-1, 1]^3 + s and its ``to_local`` (scale
-1/2, offset -(s - 1) / 2) are exact in float32 and float64 for s = 0, 1000 and 1000 + 2^-14 (one ulp of 1000), and
-the camera's ``to_world`` is ``translate(s) @ look_at(...)``, whose rotation is the same float32 numbers for every
-s, so the camera rays' directions are the same bits. Then:
+(1.25, 1.5, 3.5) + s (its rays start there: a near clip of 1e-8, :data:`NEAR_CLIP`), the point light at (2.5, 2, 3)
++ s, the grid's box [-1, 1]^3 + s and its ``to_local`` (scale 1/2, offset -(s - 1) / 2) are exact in float32 and
+float64 for s = 0, 1000 and 1000 + 2^-14 (one ulp of 1000), and the camera's ``to_world`` is ``translate(s) @
+look_at(...)``, whose rotation is the same float32 numbers for every s, so the camera rays' directions are the same
+bits. Then:
 
 * the camera rays' unit-cube origin ``M o`` in float64 is the same number for every s (each term exact), so is their
   box interval; the entry point ``a_0`` (:func:`rcq.march.intervals.point_at`) is formed in float64 (``x = o + t_0
@@ -55,7 +56,7 @@ T_i\alpha_i J_i + T_N L_{env}` changes by at most :math:`(1 - T_N)\max|\Delta J|
 :math:`\max(J, L_{env})\sum_m|\Delta\tau_m|` through the camera's own depths (each :math:`|\partial
 L/\partial\tau_m| \le \max(J, L_{env})`), :math:`\sum_m|\Delta\tau_m| \le s\,(\mathrm{Lip}\,\epsilon_c +
 2\delta_\sigma)\,\ell_{max}`, and the compositing's float32 rounding of other inputs (1e-5). 4.5e-3 in all from the
-origin to 1000 (8.9e-3 between two scenes at 1000); the renders differ by 4.3e-5 (0 to 1000) and 8.0e-5 (one ulp at
+origin to 1000 (8.9e-3 between two scenes at 1000); the renders differ by 9.0e-6 (0 to 1000) and 8.2e-5 (one ulp at
 1000).
 """
 
@@ -73,6 +74,11 @@ SCALE, ALBEDO, G = 3.0, 0.8, 0.3
 SUN, SKY = 3.0, 1.0  # the sun's largest channel of irradiance; the sky's radiance
 LAMP, LAMP_AT = 4.0, (2.5, 2.0, 3.0)  # a point light's intensity and position (+ s)
 ONE_ULP_AT_1000 = 2.0 ** -14
+#: the camera's near clip: Mitsuba 3.9.1's perspective camera starts its rays at the near plane (``ray.o +=
+#: ray.d * near_t``, src/sensors/perspective.cpp), which float32 rounds at the camera's magnitude; at 1e-8 the
+#: offset (near_t at most 1.2e-8 here) is below half an ulp of every coordinate of the camera (at least 1.25):
+#: the rays start at the camera's position itself, exact at every s
+NEAR_CLIP = 1e-8
 
 
 def _data() -> np.ndarray:
@@ -92,7 +98,7 @@ def _scene(s: float, shape: str = "cube", res: int = 16, spp: int = 4, dx: float
             {"type": "sphere", "center": [s + dx, s, s], "radius": 0.875})
     return mi.load_dict({
         "type": "scene", "integrator": {"type": "raycast", "jitter": True},
-        "sensor": {"type": "perspective", "fov": 40,
+        "sensor": {"type": "perspective", "fov": 40, "near_clip": NEAR_CLIP,
                    "to_world": T @ mi.ScalarTransform4f().look_at(origin=[1.25, 1.5, 3.5], target=[0, 0, 0],
                                                                   up=[0, 1, 0]),
                    "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
@@ -155,16 +161,30 @@ def _render(s: float, shape: str = "cube", seed: int = 3) -> np.ndarray:
 
 
 def test_the_scene_is_exact_in_float32_where_the_bound_says():
-    # The derivation's premises: the camera origin, the box and the grid's placement are exact at every s used,
-    # the outer voxels are 0 within 2.5 voxels of the faces, and the blob is inside the ball of radius R.
+    # The derivation's premises: the camera origin, the lamp, the box and the grid's placement are exact at every s
+    # used, the camera rays' directions are the same bits and their origins the camera's position exactly, the outer
+    # three layers of voxels are 0 on all six faces, and the nonzero voxels' centres lie within the ball of radius R.
     for s in (0.0, 1000.0, 1000.0 + ONE_ULP_AT_1000):
         for c in (1.25, 1.5, 3.5, -1.0, 1.0) + LAMP_AT:
             assert float(np.float32(s + c)) == s + c
         sc = _scene(s)
         m = np.array(mi.traverse(sc)["medium_shape.interior_medium.sigma_t.data"].shape)
         assert tuple(m) == (N, N, N, 1)
+    # the camera rays: the same directions, bit for bit, and origins exactly s apart
+    rays = {}
+    for s in (0.0, 1000.0):
+        sensor = _scene(s).sensors()[0]
+        u = np.linspace(0.01, 0.99, 257, dtype=np.float32)
+        ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(mi.Float(u), mi.Float(u[::-1].copy())), mi.Point2f(0.5, 0.5))
+        rays[s] = (np.array(ray.o), np.array(ray.d))
+    np.testing.assert_array_equal(rays[0.0][1], rays[1000.0][1])
+    np.testing.assert_array_equal(rays[0.0][0] + 1000.0, rays[1000.0][0])
     data = _data()
-    assert not data[:3].any() and not data[-3:].any() and not data[:, :3].any() and not data[:, :, -3:].any()
+    for axis in range(3):
+        assert not np.take(data, [0, 1, 2, N - 3, N - 2, N - 1], axis=axis).any()
+    c = -1 + 2 * (np.arange(N) + 0.5) / N
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    assert np.sqrt(x * x + y * y + z * z)[data > 0].max() < R
     assert data.max() > 0.9
     assert 1000.0 + ONE_ULP_AT_1000 == float(np.nextafter(np.float32(1000.0), np.float32(2000.0)))
 
@@ -175,9 +195,9 @@ def test_the_scene_is_exact_in_float32_where_the_bound_says():
 def test_a_translated_scene_renders_the_same_image_to_float32_rounding(shape, s1, s2):
     """A user renders the scene, then the same scene translated by 1000 (or moved by one float32 ulp there). Before,
     every march sample drew its environment directions from its world point's bits: the images were two noise
-    realizations, 4.9e-2 apart (the cube, 0 to 1000; 5.3e-2 for one ulp; the sphere 5.6e-2 and 4.8e-2), the means
-    0.97275 and 0.97243. Now the same samples draw the same numbers: 4.3e-5 apart (one ulp at 1000: 8.0e-5; the
-    sphere 4.1e-5 and 8.0e-5), within the derived bound of 4.5e-3 (8.9e-3 between two scenes at 1000; the
+    realizations, 4.0e-2 apart (the cube, 0 to 1000; 3.9e-2 for one ulp; the sphere 4.7e-2 and 3.4e-2), the means
+    0.97285 and 0.97262. Now the same samples draw the same numbers: 9.0e-6 apart (one ulp at 1000: 8.2e-5; the
+    sphere 1.5e-5 and 8.0e-5), within the derived bound of 4.5e-3 (8.9e-3 between two scenes at 1000; the
     sphere's pieces, walked in float64 from the same float32 rays, are the same too). Another seed's render is over
     3 times the bound away."""
     a, b = _render(s1, shape), _render(s2, shape)
@@ -278,7 +298,7 @@ def test_the_diagonal_slab_test_is_the_full_products_bits(rng):
 def test_a_medium_moved_by_one_ulp_draws_the_same_noise():
     """A user moves the medium alone (its sphere and its grid) by one float32 ulp of its coordinates, 2^-23 along x
     (a finite difference in its position), the camera and the lights where they were. Before, the camera's samples,
-    now an ulp off in the medium's frame, hashed other bits: the image was another noise realization, 4.3e-2 apart
+    now an ulp off in the medium's frame, hashed other bits: the image was another noise realization, 4.4e-2 apart
     (16x16, 4 spp). Now each sample keeps its (piece, j) and its numbers: 3.0e-7 apart, within the bound of the
     module's derivation (1.35e-4, mostly its float32 allowances) with the samples moved against the medium by the
     move itself and the shift of the piece's entry along the ray: delta (1 + 1 / cos), cos >= sqrt(1 - (r_s /
