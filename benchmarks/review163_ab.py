@@ -4,8 +4,9 @@ copied here), and ``medium_box`` with its box frame kept on the grid and its flo
 against the frame built and the full 4x4 product traced at every call (the code before, copied here); the forward
 render's time, alternated in one process.
 
-    python benchmarks/review163_ab.py [--what seed|box] [--shape sphere|cube|homogeneous] [--rounds 10]
-        [--frames 3] [--res 64] [--spp 1] [--env-samples 1] [--calls 300] [--json out.json] [--variant llvm_ad_rgb]
+    python benchmarks/review163_ab.py [--what seed|box|rng] [--shape sphere|cube|homogeneous] [--rounds 10]
+        [--frames 3] [--res 64] [--spp 1] [--env-samples 1] [--calls 300] [--lanes 8388608] [--json out.json]
+        [--variant llvm_ad_rgb]
 
 The scene: tests/test_review163.py's blob (16^3, scale 3, albedo 0.8, HG 0.3) in its grid's ``cube`` (the box path)
 or a ``sphere`` of radius 0.875 (the shape walk: ``medium_box`` at the camera's pieces and at every shadow march), or
@@ -15,7 +16,9 @@ Both settings' kernels are compiled by a first frame each; then each round rende
 setting, their order alternated from round to round; each setting's median a round, the paired ratio new / old per
 round, its median and range, and the main thread's CPU time a frame (``time.thread_time``: the trace's Python, where
 ``medium_box``'s set-up runs). ``--what box`` also times ``medium_box`` alone (``--calls`` calls of each, alternated,
-on a ray of width 1000, traced and not evaluated).
+on a ray of width 1000, traced and not evaluated). ``--what rng`` times the seeding alone: ``--lanes`` PCG32s seeded
+each way and two numbers drawn from each, one kernel a setting, alternated ``--rounds`` times (the kernel's time a
+lane, its loads of the points and seeds included).
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from common import add_variant, machine  # noqa: E402
 def main():
     ap = argparse.ArgumentParser()
     add_variant(ap)
-    ap.add_argument("--what", choices=("seed", "box"), default="seed")
+    ap.add_argument("--what", choices=("seed", "box", "rng"), default="seed")
     ap.add_argument("--shape", choices=("sphere", "cube", "homogeneous"), default="sphere")
     ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--frames", type=int, default=3)
@@ -43,6 +46,7 @@ def main():
     ap.add_argument("--spp", type=int, default=1)
     ap.add_argument("--env-samples", type=int, default=1)
     ap.add_argument("--calls", type=int, default=300)
+    ap.add_argument("--lanes", type=int, default=1 << 23)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
@@ -129,6 +133,35 @@ def main():
         if exact:
             lo, hi = extent._widened(lo, hi)
         return old_box_interval(lo, hi, ray, exact)
+
+    if args.what == "rng":
+        n = args.lanes
+        j = dr.arange(mi.Float, n)
+        x = mi.Point3f(j * 1e-3, j * 2e-3, 0.5)
+        seed = mi.UInt64(dr.arange(mi.UInt32, n)) * 0x9E3779B97F4A7C15
+        dr.eval(j, x, seed)
+
+        def seeded(which):
+            rng = point_rng(seed, x) if which == "old" else scatter.sample_rng(seed, (0, j))
+            u = rng.next_float32() + rng.next_float32()
+            t0 = time.perf_counter()
+            dr.eval(u)
+            dr.sync_thread()
+            return time.perf_counter() - t0
+
+        for w in ("old", "new", "old", "new"):  # compiled
+            seeded(w)
+        per = {"old": [], "new": []}
+        for r in range(args.rounds):
+            for w in (("old", "new") if r % 2 == 0 else ("new", "old")):
+                per[w].append(seeded(w))
+        s = {w: statistics.median(per[w]) for w in per}
+        print(f"rng seeding, {n} lanes: old {s['old'] * 1e3:.1f} ms ({s['old'] / n * 1e9:.2f} ns a lane), new "
+              f"{s['new'] * 1e3:.1f} ms ({s['new'] / n * 1e9:.2f} ns a lane)", flush=True)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"machine": machine(), "args": vars(args), "summary": s, "times": per}, f, indent=1)
+        return
 
     new = {"seed": (rcq.renderer, "env_draw", scatter.env_draw),
            "box": (extent, "medium_box", extent.medium_box)}[args.what]
