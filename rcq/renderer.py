@@ -298,6 +298,100 @@ def _warn_flushed_opacities(grid: Grid, opts: RaycastOptions) -> None:
             f"takes this opacity; use 0 for it, or at least {least:.4g}", stacklevel=4)
 
 
+def _tf_opacities(tf) -> list[tuple[str, float]]:
+    """``(where, alpha)`` of the TF's positive opacities: a linear TF's control points, a window's or a Levoy
+    TF's ``alpha``; other kinds (differentiated arrays): none."""
+    if tf.kind == "linear":
+        rows = [(f"control point {i + 1} (value {row[0]:g})", float(row[4])) for i, row in enumerate(tf.points)]
+    elif tf.kind in ("window", "levoy"):
+        rows = [(f"{tf.kind} 'alpha'", float(tf.alpha))]
+    else:
+        return []
+    return [(w, a) for w, a in rows if a > 0.0]
+
+
+def _first_bits(nonzero, top: int) -> int | None:
+    """The fewest bits in 1 .. ``top`` for which ``nonzero(bits)`` holds, None where none does."""
+    return next((b for b in range(1, top + 1) if nonzero(b)), None)
+
+
+def _warn_rounded_opacities(grid: Grid, opts: RaycastOptions) -> None:
+    """A warning naming the TF's opacities that fixed point stores or composites as exactly 0 (review165).
+
+    ``accumulation_bits`` N: a sample's opacity enters the buffer as its N-bit code
+    (:func:`rcq.optics.composite.fixed.quantize`: floor(a' 2^N + 1/2) nearest, floor(a' 2^N) truncate), a' =
+    1 - (1 - alpha)^r on a whole step of r opacity units (h/f over ``opacity_unit_distance``; 1 without opacity
+    correction), the largest step there is (``error_target``'s are shorter, their a' smaller): code 0 where a' <
+    2^-(N+1) (nearest) or 2^-N (truncate), and such a sample adds nothing. ``storage_bits`` M with ``order=pre``:
+    the classified voxel's opacity is stored as round(alpha (2^M - 1)) / (2^M - 1) (of sqrt(alpha) with
+    ``alpha_encoding=sqrt``, :func:`rcq.volume.classify._store`): 0 where alpha (2^M - 1) < 1/2. Before, a sweep
+    of a step TF (opacity 0.8 from 300 HU) at f = 64 with 2 accumulation bits rendered the background alone
+    (a' = 0.0248 a step, half an LSB 0.125) and 8 bits dropped a CT's soft tissue (opacity 0.003, a' = 0.0015 at
+    f = 2 under 2^-9), without a word."""
+    rows = _tf_opacities(opts.tf)
+    if not rows:
+        return
+    h = grid.voxel_length
+    ratio = (h / opts.samples_per_voxel) / opts.opacity_unit(h) if opts.opacity_correction else 1.0
+    said = []
+    if opts.accumulation_bits:
+        n, rounding = opts.accumulation_bits, opts.rounding
+        half = 0.5 if rounding == "nearest" else 1.0  # the code is 0 below half an LSB (nearest) or one (truncate)
+
+        def step(a: float) -> float:  # a' on a whole step, in float64
+            return 1.0 if a >= 1.0 else -math.expm1(math.log1p(-a) * ratio)
+
+        lost = [(w, a, step(a)) for w, a in rows if step(a) * 2.0 ** n < half]
+        if lost:
+            least = min(ap for _, _, ap in lost)
+            need = _first_bits(lambda b: least * 2.0 ** b >= half, 32)
+            every = len(lost) == len(rows)
+            w, a, ap = max(lost, key=lambda r: r[2]) if every else lost[0]
+            more = f" (and {len(lost) - 1} more)" if len(lost) > 1 and not every else ""
+            what = (f"every opacity of the transfer function rounds to 0 (the largest, {w}: {a:.4g}, " if every
+                    else f"transfer function {w}{more}: opacity {a:.4g} rounds to 0 (")
+            step_said = (f"{ap:.4g} a step at samples_per_voxel={opts.samples_per_voxel:g}" if opts.opacity_correction
+                         else "taken as it is, opacity_correction=false")
+            keep = (f"{need} bits keep {'them all' if every or len(lost) > 1 else 'it'}" if need is not None
+                    else "no buffer of up to 32 bits keeps it")
+            said.append(
+                f"accumulation_bits={n} ({rounding}): {what}{step_said}, below the {n}-bit buffer's "
+                f"{'half ' if rounding == 'nearest' else ''}LSB {half * 2.0 ** -n:.4g}): "
+                + ("the volume adds nothing to the image (the background alone)" if every else
+                   "the medium renders as if the TF had opacity 0 there (the report's fog failure)")
+                + f"; {keep} (rcq bits), or use "
+                + ("fewer samples_per_voxel or " if opts.opacity_correction else "")
+                + "accumulation_bits=0 (float)")
+    if opts.storage_bits and opts.order == "pre":
+        m, sq = opts.storage_bits, opts.alpha_encoding == "sqrt"
+        levels = 2.0 ** m - 1.0
+
+        def stored(a: float, bits: int) -> bool:
+            return (math.sqrt(a) if sq else a) * (2.0 ** bits - 1.0) >= 0.5
+
+        lost = [(w, a) for w, a in rows if not stored(a, m)]
+        if lost:
+            least = min(a for _, a in lost)
+            need = _first_bits(lambda b: stored(least, b), 16)
+            w, a = lost[0]
+            more = f" (and {len(lost) - 1} more)" if len(lost) > 1 else ""
+            them = "them" if len(lost) > 1 else "it"
+            keep = (f"storage_bits={need} keeps {them}" if need is not None else
+                    f"no storage of up to 16 bits keeps {them}")
+            if not sq and math.sqrt(least) * levels >= 0.5:
+                keep += f" (alpha_encoding=sqrt in {m} bits, as {math.floor(math.sqrt(least) * levels + 0.5) ** 2:g}" \
+                        f"/{levels:g}^2)"
+            said.append(
+                f"storage_bits={m} ({opts.alpha_encoding}): transfer function {w}{more}: opacity {a:.4g} is stored "
+                f"as 0 (the smallest stored opacity is {(1.0 / levels) ** (2 if sq else 1):.4g}, and "
+                f"{'the square root of ' if sq else ''}an opacity below half of {1.0 / levels:.4g} rounds to 0): "
+                + ("the classified grid holds no opacity" if len(lost) == len(rows) else
+                   "the medium renders as if the TF had opacity 0 there")
+                + f"; {keep}, or use storage_bits=0 (float)")
+    for line in said:
+        warnings.warn("raycast: " + line, stacklevel=4)
+
+
 def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0), *, scatter=None,
               caches: dict | None = None, with_color: bool | None = None, behind: float = 0.0) -> MarchPlan:
     """The march's pieces for ``opts`` on ``grid``: ``lights`` shade (or scatter, with
@@ -310,6 +404,8 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     caches = caches if caches is not None else new_caches()
     if opts.tf is not None:
         _warn_flushed_opacities(grid, opts)
+        if opts.accumulation_bits or (opts.storage_bits and opts.order == "pre"):
+            _warn_rounded_opacities(grid, opts)
     inputs = json.dumps([[repr(li) for li in lights], [round(float(c), 6) for c in view], grid.scale])
     # the keys without the view: the caches keep the last two views' entries of one such family
     viewless = json.dumps([[repr(li) for li in lights], grid.scale])

@@ -26,6 +26,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import warnings
 
 import numpy as np
 
@@ -63,7 +64,10 @@ def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: floa
     -q`` says its notes (review127: -q printed the first-bits line alone); ``progress`` where None."""
     if os.path.isdir(out_dir):  # a folder where a file goes: said before the renders, not after them (review104)
         io.refuse_folders(out_dir, OUTPUTS)
-    with io.staged(out_dir) as put:
+    # the fog rounded to 0 by too few bits is what these figures show: raycast's warning of it (review165) is not
+    # said at each of their renders
+    with io.staged(out_dir) as put, warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"raycast: (accumulation|storage)_bits=\d+ \(")
         return _precision(scene_path, put, quick=quick, f=f, progress=progress if notice is None else notice)
 
 

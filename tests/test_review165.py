@@ -1,0 +1,118 @@
+"""review165: a volume-rendering engineer's sweeps of a CT-like scene of their own (an oblique, anisotropic NRRD in a
+sphere, a TF file, fog-thin, near-opaque and step TFs, 2 to 16 bits, f = 0.5 to 64).
+
+Each test names what a user does, what happened before the fix and what happens now.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+T = mi.ScalarTransform4f
+
+
+def _cube(alpha: float, **options):
+    """A cube [-1, 1]^3 holding an 8^3 grid of 0.5 (h = 0.25), a TF of opacity ``alpha`` and colour 1 over [0, 1],
+    seen head on by an orthographic camera (every pixel's ray crosses 8 voxels), no emitter (background 0)."""
+    tf = f"0 1 1 1 {alpha!r}; 1 1 1 1 {alpha!r}"
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "raycast", "tf": "linear", "tf_points": tf, "termination": 0.0, **options},
+        "sensor": {"type": "orthographic", "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])
+                   @ T().scale([0.5, 0.5, 1]),
+                   "sampler": {"type": "independent", "sample_count": 1},
+                   "film": {"type": "hdrfilm", "width": 4, "height": 4, "rfilter": {"type": "box"}}},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous",
+                              "sigma_t": {"type": "gridvolume",
+                                          "grid": mi.VolumeGrid(np.full((8, 8, 8, 1), 0.5, np.float32)),
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}}})
+
+
+def _render_said(scene):
+    """(the image's largest value, raycast's warnings of opacities rounded to 0)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        img = np.array(mi.render(scene, spp=1, seed=0))
+    return float(img[..., :3].max()), [str(w.message) for w in caught if "rounds to 0" in str(w.message)
+                                       or "stored as 0" in str(w.message)]
+
+
+@pytest.mark.parametrize("bits, empty", [(2, True), (4, True), (5, False), (0, False)])
+def test_a_step_tf_at_f_64_with_too_few_buffer_bits_is_said_to_vanish(bits, empty):
+    """A user sweeps ``accumulation_bits=2,8,0`` over a step TF (opacity 0.8 per voxel length) at f = 64: the
+    2-bit image was the background alone, the volume gone, without a word. Each sample's corrected opacity is
+    a' = 1 - (1 - 0.8)^(1/64) = 0.02483, and a buffer of N bits rounding to nearest codes it
+    floor(a' 2^N + 1/2): 0 for N = 2 (0.099), 4 (0.397), 1 for N = 5 (0.795). Now every render whose samples all
+    code 0 warns, saying so and naming 5 bits; the image is exactly 0 there (no emitter), and at 5 bits (or
+    float) it is not, and nothing is said."""
+    opts = {"samples_per_voxel": 64.0, **({"accumulation_bits": bits} if bits else {})}
+    top, said = _render_said(_cube(0.8, **opts))
+    assert (top == 0.0) == empty, top
+    if empty:
+        assert len(said) == 1, said
+        assert said[0].startswith(f"raycast: accumulation_bits={bits} (nearest): every opacity of the transfer "
+                                  "function rounds to 0"), said
+        assert "0.02483 a step at samples_per_voxel=64" in said[0] and "5 bits keep them all" in said[0], said
+        assert "the volume adds nothing to the image" in said[0], said
+    else:
+        assert top > 0.1 and not said, (top, said)
+
+
+@pytest.mark.parametrize("bits, empty", [(13, True), (14, False)])
+def test_fog_thinner_than_a_truncating_buffers_lsb_is_said_lost(bits, empty):
+    """The report's fog failure: fog of opacity 1e-4 per voxel at f = 1 (a' = 1e-4, the opacity as it is) in a
+    truncating buffer: floor(1e-4 2^13) = 0 (0.82), floor(1e-4 2^14) = 1 (1.64), so 13 bits lose it and 14 keep
+    it (``rcq bits --epsilon 1e-4 --samples-per-voxel 1``: 14 bits, truncate). Before, silently lost; now said,
+    naming 14 bits."""
+    top, said = _render_said(_cube(1e-4, samples_per_voxel=1.0, accumulation_bits=bits, rounding="truncate"))
+    assert (top == 0.0) == empty, top
+    if empty:
+        assert len(said) == 1 and "(truncate)" in said[0] and "14 bits keep them all" in said[0], said
+        assert "below the 13-bit buffer's LSB 0.0001221" in said[0], said
+    else:
+        assert top > 0.0 and not said, (top, said)
+
+
+def test_one_control_point_lost_is_named_and_the_rest_drawn():
+    """A CT TF whose soft tissue has opacity 0.003 per voxel and whose bone 0.9, at f = 2 with 8 buffer bits
+    (nearest): the tissue's a' = 1 - 0.997^(1/2) = 0.001501, under half the LSB 2^-9 = 0.001953, is lost; the
+    bone's 0.684 is not. The warning names the tissue's control point and 9 bits (0.001501 2^9 = 0.769 >= 1/2)."""
+    from rcq.options import RaycastOptions
+    from rcq.renderer import _warn_rounded_opacities
+
+    class G:  # the one thing the warning reads of a grid
+        voxel_length = 0.25
+
+    opts = RaycastOptions(**{"tf": "linear", "tf_points": "0 1 0.5 0.4 0.003; 1 1 1 1 0.9",
+                                     "samples_per_voxel": 2.0, "accumulation_bits": 8})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _warn_rounded_opacities(G(), opts)
+    said = [str(w.message) for w in caught]
+    assert len(said) == 1, said
+    assert said[0].startswith("raycast: accumulation_bits=8 (nearest): transfer function control point 1 (value "
+                              "0): opacity 0.003 rounds to 0 (0.001501 a step at samples_per_voxel=2"), said
+    assert "9 bits keep it" in said[0] and "as if the TF had opacity 0 there" in said[0], said
+
+
+@pytest.mark.parametrize("bits, encoding, empty", [(8, "linear", True), (12, "linear", True), (13, "linear", False),
+                                                   (8, "sqrt", False)])
+def test_fog_stored_in_too_few_bits_is_said_lost(bits, encoding, empty):
+    """Pre-classified fog of opacity 1e-4 per voxel stored in M bits: round(1e-4 (2^M - 1)) is 0 for M = 8 (0.026)
+    and 12 (0.41), 1 for 13 (0.82); with the square-root encoding at 8 bits round(0.01 x 255) = 3, stored as
+    9 / 255^2 = 1.4e-4. Before, the image was 0 without a word; now the renders that store 0 warn, naming
+    storage_bits=13 and the sqrt encoding's 9/255^2."""
+    top, said = _render_said(_cube(1e-4, order="pre", samples_per_voxel=1.0, storage_bits=bits,
+                                   alpha_encoding=encoding))
+    assert (top == 0.0) == empty, top
+    if empty:
+        assert len(said) == 1 and said[0].startswith(f"raycast: storage_bits={bits} (linear): "), said
+        assert "storage_bits=13 keeps them (alpha_encoding=sqrt in" in said[0], said
+        assert "the classified grid holds no opacity" in said[0], said
+    else:
+        assert top > 0.0 and not said, (top, said)
