@@ -262,9 +262,10 @@ def test_compare_on_a_luminance_alpha_film_measures_the_luminance(tmp_path):
 def test_a_sweeps_warm_time_is_a_median_of_several_quick_renders(monkeypatch):
     """A user sweeps at 16^2, where one warm render takes a few milliseconds: its single time was mostly noise
     (review16 measured f = 4 faster than f = 0.5). Now quick renders are repeated, up to 5, until they took
-    0.2 s in all, and the median is the warm time; one render of 0.2 s or more is timed once, as before.
+    0.2 s in all, and the median is the warm time; one render of 1/3 s or more is timed once, as before (0.2 s
+    until review165, which times three where the first of them takes under 1/3 s).
     Here the clock is the test's: renders of 10 ms with one outlier of 90 ms give the median 10 ms, not the
-    outlier; renders of 0.3 s are rendered once after the first."""
+    outlier; renders of 0.4 s are rendered once after the first."""
     from rcq.analysis import sweep
 
     clock = {"t": 0.0}
@@ -282,6 +283,6 @@ def test_a_sweeps_warm_time_is_a_median_of_several_quick_renders(monkeypatch):
     _, first, warm = sweep._render_twice(None, 1, 0)
     assert len(calls) == 6 and first == 1.0 and abs(warm - 0.010) < 1e-12
     calls.clear()
-    durations[:] = [1.0, 0.3, 99.0]
+    durations[:] = [1.0, 0.4, 99.0]  # (review165: at least 3 warm renders where the first takes under 1/3 s)
     _, first, warm = sweep._render_twice(None, 1, 0)
-    assert len(calls) == 2 and abs(warm - 0.3) < 1e-12
+    assert len(calls) == 2 and abs(warm - 0.4) < 1e-12

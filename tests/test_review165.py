@@ -6,6 +6,7 @@ Each test names what a user does, what happened before the fix and what happens 
 
 from __future__ import annotations
 
+import types
 import warnings
 
 import mitsuba as mi
@@ -116,3 +117,44 @@ def test_fog_stored_in_too_few_bits_is_said_lost(bits, encoding, empty):
         assert "the classified grid holds no opacity" in said[0], said
     else:
         assert top > 0.0 and not said, (top, said)
+
+
+class _Clock:
+    """A render whose durations are given: ``render`` advances ``perf_counter`` by the next one."""
+
+    def __init__(self, durations):
+        self.now, self.left, self.calls = 0.0, list(durations), 0
+
+    def perf_counter(self):
+        return self.now
+
+    def render(self, *args, **kwargs):
+        self.now += self.left.pop(0)
+        self.calls += 1
+        return np.zeros((1, 1, 3), np.float32)
+
+
+@pytest.mark.parametrize("durations, warm, calls", [
+    ([1.323, 0.223, 0.021, 0.023, 0.022, 0.02], 0.023, 4),  # sw1's record: three warm, their median
+    ([0.6, 0.25, 0.02, 0.02, 0.02, 0.02], 0.02, 4),  # one held-up render of 0.25 s, then three of 0.02
+    ([2.0, 1.2, 1.1], 1.2, 2),  # a render of a second or more: one warm render, as before
+    ([2.0, 0.5, 9.0], 0.5, 2),  # one of a third of a second or more: one (review32's case)
+    ([0.5, 0.3, 0.31, 0.29, 0.3], 0.3, 4),  # 0.3 s renders: three warm (0.9 s)
+])
+def test_one_held_up_warm_render_is_not_the_records_time(monkeypatch, durations, warm, calls):
+    """A user sweeps ``samples_per_voxel`` x ``order`` on a loaded machine: 2 of its 15 records (preintegrated at
+    f = 0.5 and 2) said 0.223 s and 0.200 s where a rerun said 0.024 s and 0.041 s, 10 times their neighbours on
+    ``sweep_speed_vs_error.png``. Their one warm render had been held up past the 0.2 s that ended the timing,
+    and the median of one render is that render. Now at least 3 warm renders are timed where the first took under
+    1/3 s: a held-up first one of 0.223 s (or 0.25 s) among renders of 0.02 s gives 0.023 (0.02); a first warm
+    render of 1/3 s or more is still the one (the record's cost unchanged: two renders would give their mean);
+    renders of 0.3 s get three (0.9 s, one before). The durations are a fake clock's: the first is the compiling
+    render, the rest warm ones."""
+    from rcq.analysis import sweep
+
+    clock = _Clock(durations)
+    monkeypatch.setattr(sweep, "render", clock.render)
+    monkeypatch.setattr(sweep, "time", types.SimpleNamespace(perf_counter=clock.perf_counter))
+    _, first, got = sweep._render_twice(None, 1, 0)
+    assert first == pytest.approx(durations[0]) and got == pytest.approx(warm), (first, got)
+    assert clock.calls == calls, clock.calls

@@ -760,18 +760,18 @@ def _reach(rows, key, method, target, raycast_mc=False):
 
 
 def _timed(scene, integrator, spp, seed):
-    """``(image, seconds, compile_s)``: the median of warm renders repeated until they took
-    :data:`rcq.analysis.sweep.WARM_SECONDS` in all (at most ``WARM_MAX``), as the sweep times them; the
+    """``(image, seconds, compile_s)``: the median of warm renders repeated as the sweep times them
+    (:func:`rcq.analysis.sweep.more_warm`: 0.2 s in all, at most 5, at least 3 under 1/3 s each); the
     first render's excess over it is the compilation. (One warm render was the time before: at compare's
     48^2 a raycast render of 0.01-0.03 s varied 3x from one to the next, f = 1 timed slower than f = 2, and
     the speed ratios with it.)"""
-    from rcq.analysis.sweep import WARM_MAX, WARM_SECONDS
+    from rcq.analysis.sweep import more_warm
 
     t0 = time.perf_counter()
     render(scene, integrator=integrator, spp=spp, seed=seed)
     first = time.perf_counter() - t0
     times = []
-    while not times or (len(times) < WARM_MAX and sum(times) < WARM_SECONDS):
+    while more_warm(times):
         t0 = time.perf_counter()
         img = render(scene, integrator=integrator, spp=spp, seed=seed)
         times.append(time.perf_counter() - t0)

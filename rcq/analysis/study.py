@@ -68,7 +68,7 @@ class Study:
     # -- sections ----------------------------------------------------------
     def sampling(self):
         from rcq.analysis.convergence import f_max
-        from rcq.analysis.sweep import WARM_MAX, WARM_SECONDS, _render_twice
+        from rcq.analysis.sweep import WARM_BUDGET, WARM_MAX, WARM_MIN, WARM_SECONDS, _render_twice
 
         rates = [0.5, 1, 2, 4, 8] if self.quick else [0.5, 1, 2, 4, 8, 16, 32]
         res = self.res
@@ -92,7 +92,8 @@ class Study:
                      "changes no 8-bit pixel by more than 1/255.",
                      [(name, "top: pre (classify, then resample); bottom: post; each title's seconds: a frame's, "
                              f"the median of warm renders repeated until they take {WARM_SECONDS:g} s, at most "
-                             f"{WARM_MAX}, as a sweep's (the first, with tracing and compiling, in first_s)")],
+                             f"{WARM_MAX}, at least {WARM_MIN} under {WARM_BUDGET / WARM_MIN:.2g} s each, as a "
+                             "sweep's (the first, with tracing and compiling, in first_s)")],
                      {"rates": rates, "f_max": fm, "seconds": seconds, "first_s": first_s})
         fp, fq = fm["pre"]["f_max"], fm["post"]["f_max"]
         text = f"pre {fp if fp is not None else '> 64'}, post {fq if fq is not None else '> 64'}"
@@ -242,7 +243,7 @@ class Study:
 
     def preintegration(self):
         from rcq.analysis.plots import rate_error_plot
-        from rcq.analysis.sweep import WARM_MAX, WARM_SECONDS, _render_twice
+        from rcq.analysis.sweep import WARM_BUDGET, WARM_MAX, WARM_MIN, WARM_SECONDS, _render_twice
 
         res = self.res
         rates = [0.5, 1, 2, 4, 8]
@@ -265,8 +266,8 @@ class Study:
                      "Thin-window torus; each segment integrated between its end values (Engel et al. 2001).",
                      [(name, f"RMSE against post at f = 64 by rate (left) and by seconds per frame (right: the "
                              f"median of warm renders repeated until they take {WARM_SECONDS:g} s, at most "
-                             f"{WARM_MAX}, as a sweep's; the first, with tracing, compiling and the table, in "
-                             "first_s)")],
+                             f"{WARM_MAX}, at least {WARM_MIN} under {WARM_BUDGET / WARM_MIN:.2g} s each, as a "
+                             "sweep's; the first, with tracing, compiling and the table, in first_s)")],
                      {"rates": rates, "rmse": curves, "seconds": seconds, "first_s": first_s})
 
     def error_target(self):

@@ -8,8 +8,9 @@ renders every combination and writes, into the output folder:
   first parameter (the other parameters equal), scaled so that 1/255 is
   visible;
 * ``results.json`` and ``results.csv``: per combination the render time
-  (first render, with compilation, and the median of warm ones: one for a
-  render of 0.2 s or more, up to 5 for quicker ones; ``kept``: true
+  (first render, with compilation, and the median of warm ones: until they
+  take 0.2 s in all, at most 5, and at least 3 where the first took under
+  1/3 s (:func:`more_warm`; one for a slower render); ``kept``: true
   where the image and its times are those of an earlier run, kept on a
   resume), and the maximum and mean absolute difference to the previous
   value of the first parameter;
@@ -580,6 +581,21 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
 #: timed faster than f = 0.5 at 16^2)
 WARM_SECONDS = 0.2
 WARM_MAX = 5
+#: at least WARM_MIN warm renders where the first took under WARM_BUDGET / WARM_MIN seconds, so that their median
+#: passes over one render the machine held up (review165: a sweep under load recorded 0.223 s and 0.200 s for
+#: preintegrated renders of 0.02 s, each its one warm render of 0.2 s or more, 10 times its neighbours on the
+#: chart); a setting whose first warm render takes a third of a second or more is timed by it alone, as before
+#: (a median of two would be their mean, the held-up one's half)
+WARM_MIN = 3
+WARM_BUDGET = 1.0
+
+
+def more_warm(times: list) -> bool:
+    """Whether to render once more to time a setting, its warm renders so far having taken ``times``: until
+    they take :data:`WARM_SECONDS` in all (at most :data:`WARM_MAX`), and at least :data:`WARM_MIN` where the
+    first took under :data:`WARM_BUDGET` / :data:`WARM_MIN`."""
+    return not times or (len(times) < WARM_MAX and (
+        sum(times) < WARM_SECONDS or (len(times) < WARM_MIN and times[0] < WARM_BUDGET / WARM_MIN)))
 
 
 def _render_twice(scene, spp, seed: int, integrator=None):
@@ -590,7 +606,7 @@ def _render_twice(scene, spp, seed: int, integrator=None):
     img = render(scene, spp=spp, seed=seed, **kw)
     first = time.perf_counter() - t0
     times = []
-    while not times or (len(times) < WARM_MAX and sum(times) < WARM_SECONDS):
+    while more_warm(times):
         t0 = time.perf_counter()
         img = render(scene, spp=spp, seed=seed, **kw)
         times.append(time.perf_counter() - t0)
