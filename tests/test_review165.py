@@ -158,3 +158,23 @@ def test_one_held_up_warm_render_is_not_the_records_time(monkeypatch, durations,
     _, first, got = sweep._render_twice(None, 1, 0)
     assert first == pytest.approx(durations[0]) and got == pytest.approx(warm), (first, got)
     assert clock.calls == calls, clock.calls
+
+
+def test_a_swept_tf_that_the_reference_does_not_set_is_said(tmp_path, capsys):
+    """A user sweeps four TF files over f with ``--reference samples_per_voxel=64``: the one reference renders the
+    scene's own TF, so the fog, near-opaque and step TFs' RMSE "vs reference" was 0.339, 0.251 and 0.115 at every
+    f from 0.5 to 8 (the distance between two pictures), charted as their speed against error, without a word.
+    Now a swept option that changes what is drawn (here the window's ``tf_hi``) and that ``--reference`` does not
+    set is warned of, naming it and the two ways out; with ``--reference tf_hi=...`` it is not."""
+    from rcq import cli
+
+    base = ["sweep", "iso", "--param", "samples_per_voxel=1,2", "--param", "tf_hi=50.5,51.5", "-D", "res=8",
+            "--reference", "samples_per_voxel=8", "-q"]
+    capsys.readouterr()
+    assert cli.main(base + ["-o", str(tmp_path / "a")]) == 0
+    err = capsys.readouterr().err
+    assert ("sweep: --param tf_hi=50.5,51.5 changes what is drawn, and --reference does not set 'tf_hi': the one "
+            "reference renders the scene's own tf_hi") in err, err
+    assert "--reference tf_hi=VALUE" in err, err
+    assert cli.main(base + ["--reference", "tf_hi=51.5", "-o", str(tmp_path / "b")]) == 0
+    assert "changes what is drawn" not in capsys.readouterr().err

@@ -78,6 +78,11 @@ from rcq.io.scene import check_scene, load_scene_with, render, scene_parameters
 from rcq.options import BY_NAME
 
 OPTION_NAMES = set(BY_NAME)
+#: the raycast options that choose what the image shows (the TF, the shading, what is left out), not how exactly
+#: it is computed: a swept one that --reference does not set is measured against another picture (review165)
+DRAWN = frozenset({"tf", "tf_points", "tf_lo", "tf_hi", "tf_color", "tf_alpha", "tf_outside_color", "tf_iso",
+                   "tf_radius", "volume_tf", "shading", "ambient", "diffuse", "specular", "shininess",
+                   "opacity_unit_distance", "hide_emitters", "opacity_aov"}) & OPTION_NAMES
 
 
 def _convert(value: str):
@@ -441,6 +446,19 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
                       f"{n}={reference[n]}: the reference renders with {n}={reference[n]}, the sweep's images with "
                       f"{n}={defines[n]} (give --reference {n}={defines[n]} for a reference at the images' {n})",
                       stacklevel=2)
+    # review165: --param tf=tf.json,fog.json,step.json with --reference samples_per_voxel=64 measured every image
+    # against the one reference, of the scene's TF: the other TFs' "errors" (0.20 to 0.34 at every f, not falling
+    # with it) were the distance between two pictures, charted as the speed against error of each. Said, not
+    # refused: one reference for every value may be what is meant (the orders against post's image)
+    for n, values in params:
+        if reference and n in DRAWN and n not in reference:
+            listed = ",".join(str(v) for v in values)
+            warnings.warn(
+                f"sweep: --param {n}={listed} changes what is drawn, and --reference does not set {n!r}: the one "
+                f"reference renders the scene's own {n}, and every image is measured against it, so the error of "
+                f"the images of another {n} is the difference between two pictures, not their sampling's (it does "
+                f"not fall with samples_per_voxel); for each {n}'s own error run a sweep per value with --reference "
+                f"{n}=VALUE, or give --reference {n}=... to measure them all against that one", stacklevel=2)
     for n, values in params:
         repeated = sorted({str(v) for v in values if list(values).count(v) > 1})
         if repeated:
