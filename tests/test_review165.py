@@ -178,3 +178,26 @@ def test_a_swept_tf_that_the_reference_does_not_set_is_said(tmp_path, capsys):
     assert "--reference tf_hi=VALUE" in err, err
     assert cli.main(base + ["--reference", "tf_hi=51.5", "-o", str(tmp_path / "b")]) == 0
     assert "changes what is drawn" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("notes, line", [({"description": "soft tissue faint, bone white"},
+                                          "preset tf.json: soft tissue faint, bone white -->"),
+                                         ({}, "preset tf.json -->")])
+def test_rcq_scene_names_a_tf_files_description_in_its_comment(tmp_path, monkeypatch, notes, line):
+    """A user writes their TF as a bare JSON TF file (``{"type": "linear", "description": ..., "points": ...}``,
+    the README's form; ``description`` is kept as a note) and runs ``rcq scene ct.nrrd -o mine/ct.xml --preset
+    tf.json``. Before: the XML's comment said ``preset tf.json:  -->`` (the preset's empty source, its description
+    dropped). Now it gives the description, and a file with neither says ``preset tf.json`` alone."""
+    import json
+
+    from rcq import cli
+
+    monkeypatch.chdir(tmp_path)
+    v = np.full((6, 5, 4), -1000.0, np.float32)
+    v[1:5, 1:4, 1:3] = 400.0
+    np.save("ct.npy", v)
+    (tmp_path / "tf.json").write_text(json.dumps({"type": "linear", **notes,
+                                                  "points": [[-1000, 0, 0, 0, 0], [400, 1, 1, 1, 0.5]]}))
+    assert cli.main(["scene", "ct.npy", "-o", "mine/ct.xml", "--preset", "tf.json"]) == 0
+    head = (tmp_path / "mine" / "ct.xml").read_text().splitlines()[1].strip()
+    assert head == line, head

@@ -104,7 +104,8 @@ def from_json(obj: dict, where: str = "preset") -> Preset:
     if not isinstance(obj, dict):
         raise OptionError(f"{where}: a preset must be a JSON object{transfer.untyped_hint(obj)}")
     if "type" in obj and "tf" not in obj:
-        obj = {"name": where, "tf": obj, "units": obj.get("units", "data")}
+        obj = {"name": where, "tf": obj, "units": obj.get("units", "data"),  # its notes kept (review165)
+               **{k: obj[k] for k in ("description", "source") if isinstance(obj.get(k), str)}}
         obj["tf"] = {k: v for k, v in obj["tf"].items() if k != "units"}
     if "tf" not in obj:
         raise OptionError(f"{where}: a preset needs a 'tf' (a transfer function's JSON form)"
@@ -422,7 +423,7 @@ def resolve(preset: Preset, data: np.ndarray, padding=None) -> tuple[transfer.Tr
     """The preset's TF in the data's units, and a record of how it was made (for the scene's comment).
     ``padding``: the scan's padding range, where its file says it (:attr:`rcq.io.readers.Scan.padding`)."""
     tf = copy.deepcopy(preset.tf)
-    info = {"preset": preset.name, "units": preset.units, "source": preset.source}
+    info = {"preset": preset.name, "units": preset.units, "source": preset.source, "description": preset.description}
     if preset.units == "percentile":
         kind = tf["type"]
         if kind == "colormap":

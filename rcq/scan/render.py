@@ -46,7 +46,9 @@ class Prepared:
     def comment(self) -> str:
         lines = [f"made by rcq from {self.scan.source} ({self.scan.format}, {self.scan.data.dtype}, "
                  f"{range_text(self.scan.data, self.scan.padding)})",
-                 f"preset {self.info.get('preset')}: {self.info.get('source', '')}"]
+                 # review165: a TF file of the user's own, with a description and no source, gave "preset tf.json: "
+                 f"preset {self.info.get('preset')}" + "".join(
+                     f": {t}" for t in [self.info.get("description"), self.info.get("source")] if t)]
         if self.info.get("units") == "percentile":
             lines.append("its values were percentiles of the voxels above the minimum, resolved for this scan")
         return "\n     ".join(lines)
