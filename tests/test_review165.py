@@ -201,3 +201,20 @@ def test_rcq_scene_names_a_tf_files_description_in_its_comment(tmp_path, monkeyp
     assert cli.main(["scene", "ct.npy", "-o", "mine/ct.xml", "--preset", "tf.json"]) == 0
     head = (tmp_path / "mine" / "ct.xml").read_text().splitlines()[1].strip()
     assert head == line, head
+
+
+def test_an_error_target_of_no_effect_at_f_64_is_said_why(tmp_path, capsys):
+    """A user sweeps ``--param error_target=0,0.004`` with the scene's f at 64 (``-D f=64``): the target's steps
+    lie between h/64 and h/f, here h/64 alone, so both images are the uniform f = 64's, bit for bit. The note said
+    "it has no effect on this scene's renders (an option the integrator does not use in this mode, ...)", which
+    it does use; now it says why (every target takes h/64) and to sweep it at samples_per_voxel=0.5."""
+    from rcq import cli
+
+    capsys.readouterr()
+    assert cli.main(["sweep", "iso", "--param", "error_target=0,0.004", "-D", "f=64", "-D", "res=8", "-q",
+                     "-o", str(tmp_path / "sw")]) == 0
+    said = capsys.readouterr()
+    text = said.out + said.err
+    assert "note: --param error_target: its 2 values gave the same image, bit for bit" in text, text
+    assert "at samples_per_voxel=64 (or where its bound asks for h/64 everywhere) every target takes h/64" in text
+    assert "an option the integrator does not use" not in text, text

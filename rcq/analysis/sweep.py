@@ -1349,6 +1349,12 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
 TIME_ONLY = {"empty_space_skipping": "it skips empty space exactly: the image is meant to be the same, the time "
                                      "differs",
              "skip_gaps": "the gaps it jumps are empty: the image is meant to be the same, the time differs"}
+#: why a swept option of no effect may have none, where the generic words would mislead (review165: a sweep of
+#: error_target=0,0.004 at samples_per_voxel=64 was said to be "an option the integrator does not use in this mode")
+NO_EFFECT_WHY = {"error_target": "error_target chooses each ray's step between h/64 and h/samples_per_voxel, so at "
+                                 "samples_per_voxel=64 (or where its bound asks for h/64 everywhere) every target "
+                                 "takes h/64, the uniform rate's step: sweep it with samples_per_voxel=0.5 (-D or "
+                                 "--param), which lets the step grow to 2h"}
 
 
 def _settings(key, name: str) -> str | None:
@@ -1522,9 +1528,9 @@ def no_effect(params, digests: dict, keys: dict | None = None, images: dict | No
             continue
         values = dict(params)[name]
         every = " in every combination of the others" if len(params) > 1 else ""
-        why = TIME_ONLY.get(name) or ("it has no effect on this scene's renders (an option the integrator "
-                                      "does not use in this mode, or a default the scene does not read "
-                                      "where it matters): sweep another")
+        why = TIME_ONLY.get(name) or NO_EFFECT_WHY.get(name) or (
+            "it has no effect on this scene's renders (an option the integrator does not use in this mode, or a "
+            "default the scene does not read where it matters): sweep another")
         out[name] = f"its {len(values)} values gave the same image{_how_alike(ulp)}{every}; {why}"
     return out
 
