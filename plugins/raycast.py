@@ -873,8 +873,16 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 keep = replay and self.renderer.keeps_final(scene, inputs)
                 # (a medium in a shape that is not its grid's box: the rays' pieces inside it, for the replay)
                 pieces = replay and self.renderer.keeps_pieces(scene)
+                # review165: the march's plans (a pre-integration table, a classified grid) made before Mitsuba
+                # traces the camera rays, and marched by every sample() of this render: made within that trace,
+                # a table's dr.eval evaluated the trace's scheduled variables with it, and the render that built
+                # a table compiled a march kernel that the later ones do not use (0.8 s more per process; a
+                # sweep's first preintegrated setting timed 0.40-0.50 s warm, its second render's compile, for
+                # renders of 0.03 s). One that fails is made again in sample(), which raises as before
+                self.renderer.prepare_plans(scene)
             except BaseException:  # a Ctrl-C while it reads a large grid too
                 self.renderer.sensor = None
+                self.renderer.release_plans()
                 raise
             self._rendering.depth = 1
             self._finals, self._keeping, self._pieces = ([] if replay else None), keep, pieces
@@ -916,6 +924,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 self._finals = None
                 self.renderer.sensor = None
                 self.renderer._piece_checks = None
+                self.renderer.release_plans()
 
     @_one_thread_at_a_time
     def sample(self, scene, sampler, ray, medium=None, active=True):

@@ -1179,6 +1179,31 @@ class VolumeRenderer:
         self.grids(scene)
         self._lights_and_view(scene)
 
+    #: (id(scene), options, plans) made by :meth:`prepare_plans` for the render under way, else None
+    _render_plans = None
+
+    def prepare_plans(self, scene) -> None:
+        """Make the plans of the render about to start (its tables and classified grids built) before Mitsuba
+        traces its camera rays; :meth:`trace` marches them (review165: a table built within the trace evaluated
+        the trace's scheduled variables with it, and that render compiled a march kernel of its own, 0.8 s
+        more once a process). A failure leaves none: :meth:`trace` makes them again, raising there as before."""
+        self._render_plans = None
+        try:
+            self._render_plans = (id(scene), self.options, self.plans(scene))
+        except Exception:  # noqa: BLE001
+            pass
+
+    def release_plans(self) -> None:
+        """The render is over: its plans are made afresh by the next (:meth:`prepare_plans`)."""
+        self._render_plans = None
+
+    def _prepared_plans(self, scene) -> list[MarchPlan]:
+        """The render's plans where :meth:`prepare_plans` made them for this scene and these options, else made."""
+        made = self._render_plans
+        if made is not None and made[0] == id(scene) and made[1] is self.options:
+            return made[2]
+        return self.plans(scene)
+
     def plan(self, scene) -> MarchPlan:
         """The march's pieces for the current options and this scene's (first) volume, from the caches."""
         return self.plans(scene)[0]
@@ -1713,7 +1738,7 @@ class VolumeRenderer:
         ``final``) are marched instead of walking the shape again. ``camera_checked``: the render of these very rays
         checked the camera (:meth:`_warn_camera_outside`) for this scene and sensor (the kept state's key holds
         them): not checked again (review139: its pose's read-back waited for the kernels in flight)."""
-        plans = self.plans(scene) if plan is None else [plan]
+        plans = self._prepared_plans(scene) if plan is None else [plan]
         if len(plans) == 1:
             # the environment's single scattering (a seed per ray from the sampler: the replay of
             # backward() draws the same directions from its clone's state)

@@ -218,3 +218,44 @@ def test_an_error_target_of_no_effect_at_f_64_is_said_why(tmp_path, capsys):
     assert "note: --param error_target: its 2 values gave the same image, bit for bit" in text, text
     assert "at samples_per_voxel=64 (or where its bound asks for h/64 everywhere) every target takes h/64" in text
     assert "an option the integrator does not use" not in text, text
+
+
+def _march_kernels(scene, renders: int = 3):
+    """The hash of the widest kernel of each of ``renders`` renders (one ray a pixel: the march), and the images."""
+    import drjit as dr
+
+    hashes, images = [], []
+    was = dr.flag(dr.JitFlag.KernelHistory)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        for _ in range(renders):
+            dr.kernel_history()  # (clears it)
+            images.append(np.array(mi.render(scene, spp=1, seed=0)))
+            ks = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT and k.get("size") == 35]
+            hashes.append(max(ks, key=lambda k: k.get("operation_count", 0))["hash"])
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, was)
+    return hashes, images
+
+
+@pytest.mark.parametrize("order", ["preintegrated", "pre"])
+def test_the_render_that_builds_a_table_compiles_the_march_kernel_of_the_later_renders(order):
+    """A user sweeps ``samples_per_voxel`` x ``order=post,preintegrated``: the first preintegrated setting's warm
+    time was 0.40 to 0.50 s for renders of 0.03 s (three sweeps of three TFs). The render that built a
+    pre-integration table (inside the trace of Mitsuba's render, its ``dr.eval`` evaluating the trace's scheduled
+    variables too) compiled a march kernel that the later renders did not use: the second render compiled another
+    (0.85 to 0.95 s measured), and the sweep timed that compile as the warm render. Now the tables are built before
+    the trace: the first render's march kernel is the later ones' (one compile), and the images are the same bit for
+    bit. (``pre``, whose classified grid is built there too, had one kernel before as after.)"""
+    scene = _cube(0.3, order=order, samples_per_voxel=0.5, **({"preintegration_table": 64}
+                                                              if order == "preintegrated" else {}))
+    film = scene.sensors()[0].film()
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith(".size") and "film" in k)
+    params[key] = [7, 5]
+    params.update()
+    assert list(film.size()) == [7, 5]
+    hashes, images = _march_kernels(scene)
+    assert hashes[0] == hashes[1] == hashes[2], hashes
+    assert all(np.array_equal(images[0], im) for im in images[1:])
+    assert float(images[0][..., :3].max()) > 0.1
