@@ -259,3 +259,33 @@ def test_the_render_that_builds_a_table_compiles_the_march_kernel_of_the_later_r
     assert hashes[0] == hashes[1] == hashes[2], hashes
     assert all(np.array_equal(images[0], im) for im in images[1:])
     assert float(images[0][..., :3].max()) > 0.1
+
+
+def test_speed_against_error_names_a_long_parameters_points_by_value(tmp_path):
+    """A user sweeps ``--param samples_per_voxel=...`` x ``--param order=post,preintegrated`` with a reference:
+    each point of ``sweep_speed_vs_error.png`` was named ``samples_per_voxel=1`` (19 characters), and the names of
+    neighbouring curves' points overlapped. Now a parameter name longer than 4 characters is said once, in the
+    title ("each point named by its samples_per_voxel"), and the points by value ("1", "2 (= reference)"); a short
+    one (``f``) keeps ``f=1`` beside each point (review104's test)."""
+    import matplotlib.pyplot as plt
+
+    from rcq.analysis import plots
+    from rcq.analysis.sweep import SweepResult
+
+    recs = [{"config": {"samples_per_voxel": v, "order": o}, "seconds": t, "rmse_vs_reference": e,
+             "rmse_vs_reference_medium": e}
+            for v, o, t, e in (("1", "post", 0.02, 0.01), ("2", "post", 0.03, 0.0), ("1", "preintegrated", 0.02, 0.02),
+                               ("2", "preintegrated", 0.04, 0.005))]
+    result = SweepResult(params=[("samples_per_voxel", ["1", "2"]), ("order", ["post", "preintegrated"])],
+                         records=recs, reference={"samples_per_voxel": "2"})
+    kept, real_close = {}, plt.close
+    plt.close = lambda fig=None: kept.setdefault("fig", fig)
+    try:
+        plots.sweep_speed_vs_error_plot(result, str(tmp_path / "s.png"))
+    finally:
+        plt.close = real_close
+    ax = kept["fig"].axes[0]
+    assert sorted(t.get_text() for t in ax.texts) == ["1", "1", "2", "2 (= reference)"]
+    assert ax.get_title() == "each point named by its samples_per_voxel"
+    assert plots.overflowing_text(kept["fig"]) == []
+    real_close(kept["fig"])

@@ -412,6 +412,9 @@ def sweep_speed_vs_error_plot(result, path: str) -> None:
     key = "rmse_vs_reference_medium" if medium else "rmse_vs_reference"
     zero = min([r[key] for r in done if r[key] > 0], default=1.0) / 10
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    short = len(first) <= 4  # (f, res, spp: "f=2" beside each point)
+    if not short:
+        ax.set_title(f"each point named by its {first}", fontsize=9)
     rows = list(itertools.product(*(v for _, v in others))) or [()]
     for rest in rows:
         pts = [r for r in done if all(r["config"][n] == v for (n, _), v in zip(others, rest, strict=True))]
@@ -420,7 +423,10 @@ def sweep_speed_vs_error_plot(result, path: str) -> None:
         label = ", ".join(f"{n}={v}" for (n, _), v in zip(others, rest, strict=True)) or "_"
         ax.loglog([r["seconds"] for r in pts], [r[key] if r[key] > 0 else zero for r in pts], "o-", label=label)
         for k, r in enumerate(pts):  # above and below in turn: close points keep their names apart
-            name = f"{first}={r['config'][first]}" + (" (= reference)" if r[key] == 0 else "")
+            # a long parameter name (samples_per_voxel) named once, in the title, its points by value alone
+            # (review165: "samples_per_voxel=1" and "=2" of neighbouring curves overlapped, 19 characters each)
+            name = (f"{first}={r['config'][first]}" if short else f"{r['config'][first]}") + (
+                " (= reference)" if r[key] == 0 else "")
             ax.annotate(name, (r["seconds"], r[key] if r[key] > 0 else zero), fontsize=7, ha="center",
                         xytext=(0, 6) if k % 2 == 0 else (0, -7), va="bottom" if k % 2 == 0 else "top",
                         textcoords="offset points")
