@@ -8,8 +8,9 @@ renders every combination and writes, into the output folder:
   first parameter (the other parameters equal), scaled so that 1/255 is
   visible;
 * ``results.json`` and ``results.csv``: per combination the render time
-  (first render, with compilation, and the median of warm ones: one for a
-  render of 0.2 s or more, up to 5 for quicker ones; ``kept``: true
+  (first render, with compilation, and the median of warm ones: until they
+  take 0.2 s in all, at most 5, and at least 3 where the first took under
+  1/3 s (:func:`more_warm`; one for a slower render); ``kept``: true
   where the image and its times are those of an earlier run, kept on a
   resume), and the maximum and mean absolute difference to the previous
   value of the first parameter;
@@ -77,6 +78,11 @@ from rcq.io.scene import check_scene, load_scene_with, render, scene_parameters
 from rcq.options import BY_NAME
 
 OPTION_NAMES = set(BY_NAME)
+#: the raycast options that choose what the image shows (the TF, the shading, what is left out), not how exactly
+#: it is computed: a swept one that --reference does not set is measured against another picture (review165)
+DRAWN = frozenset({"tf", "tf_points", "tf_lo", "tf_hi", "tf_color", "tf_alpha", "tf_outside_color", "tf_iso",
+                   "tf_radius", "volume_tf", "shading", "ambient", "diffuse", "specular", "shininess",
+                   "opacity_unit_distance", "hide_emitters", "opacity_aov"}) & OPTION_NAMES
 
 
 def _convert(value: str):
@@ -425,6 +431,19 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
                       f"{n}={reference[n]}: the reference renders with {n}={reference[n]}, the sweep's images with "
                       f"{n}={defines[n]} (give --reference {n}={defines[n]} for a reference at the images' {n})",
                       stacklevel=2)
+    # review165: --param tf=tf.json,fog.json,step.json with --reference samples_per_voxel=64 measured every image
+    # against the one reference, of the scene's TF: the other TFs' "errors" (0.20 to 0.34 at every f, not falling
+    # with it) were the distance between two pictures, charted as the speed against error of each. Said, not
+    # refused: one reference for every value may be what is meant (the orders against post's image)
+    for n, values in params:
+        if reference and n in DRAWN and n not in reference:
+            listed = ",".join(str(v) for v in values)
+            warnings.warn(
+                f"sweep: --param {n}={listed} changes what is drawn, and --reference does not set {n!r}: the one "
+                f"reference renders the scene's own {n}, and every image is measured against it, so the error of "
+                f"the images of another {n} is the difference between two pictures, not their sampling's (it does "
+                f"not fall with samples_per_voxel); for each {n}'s own error run a sweep per value with --reference "
+                f"{n}=VALUE, or give --reference {n}=... to measure them all against that one", stacklevel=2)
     for n, values in params:
         repeated = sorted({str(v) for v in values if list(values).count(v) > 1})
         if repeated:
@@ -565,6 +584,21 @@ def validate(scene_path: str, params, defines: dict, spp, reference=None, progre
 #: timed faster than f = 0.5 at 16^2)
 WARM_SECONDS = 0.2
 WARM_MAX = 5
+#: at least WARM_MIN warm renders where the first took under WARM_BUDGET / WARM_MIN seconds, so that their median
+#: passes over one render the machine held up (review165: a sweep under load recorded 0.223 s and 0.200 s for
+#: preintegrated renders of 0.02 s, each its one warm render of 0.2 s or more, 10 times its neighbours on the
+#: chart); a setting whose first warm render takes a third of a second or more is timed by it alone, as before
+#: (a median of two would be their mean, the held-up one's half)
+WARM_MIN = 3
+WARM_BUDGET = 1.0
+
+
+def more_warm(times: list) -> bool:
+    """Whether to render once more to time a setting, its warm renders so far having taken ``times``: until
+    they take :data:`WARM_SECONDS` in all (at most :data:`WARM_MAX`), and at least :data:`WARM_MIN` where the
+    first took under :data:`WARM_BUDGET` / :data:`WARM_MIN`."""
+    return not times or (len(times) < WARM_MAX and (
+        sum(times) < WARM_SECONDS or (len(times) < WARM_MIN and times[0] < WARM_BUDGET / WARM_MIN)))
 
 
 def _render_twice(scene, spp, seed: int, integrator=None):
@@ -575,7 +609,7 @@ def _render_twice(scene, spp, seed: int, integrator=None):
     img = render(scene, spp=spp, seed=seed, **kw)
     first = time.perf_counter() - t0
     times = []
-    while not times or (len(times) < WARM_MAX and sum(times) < WARM_SECONDS):
+    while more_warm(times):
         t0 = time.perf_counter()
         img = render(scene, spp=spp, seed=seed, **kw)
         times.append(time.perf_counter() - t0)
@@ -1300,6 +1334,12 @@ def _add_differences(result: SweepResult, combos, out_dir: str, ref_img=None, st
 TIME_ONLY = {"empty_space_skipping": "it skips empty space exactly: the image is meant to be the same, the time "
                                      "differs",
              "skip_gaps": "the gaps it jumps are empty: the image is meant to be the same, the time differs"}
+#: why a swept option of no effect may have none, where the generic words would mislead (review165: a sweep of
+#: error_target=0,0.004 at samples_per_voxel=64 was said to be "an option the integrator does not use in this mode")
+NO_EFFECT_WHY = {"error_target": "error_target chooses each ray's step between h/64 and h/samples_per_voxel, so at "
+                                 "samples_per_voxel=64 (or where its bound asks for h/64 everywhere) every target "
+                                 "takes h/64, the uniform rate's step: sweep it with samples_per_voxel=0.5 (-D or "
+                                 "--param), which lets the step grow to 2h"}
 
 
 def _settings(key, name: str) -> str | None:
@@ -1473,9 +1513,9 @@ def no_effect(params, digests: dict, keys: dict | None = None, images: dict | No
             continue
         values = dict(params)[name]
         every = " in every combination of the others" if len(params) > 1 else ""
-        why = TIME_ONLY.get(name) or ("it has no effect on this scene's renders (an option the integrator "
-                                      "does not use in this mode, or a default the scene does not read "
-                                      "where it matters): sweep another")
+        why = TIME_ONLY.get(name) or NO_EFFECT_WHY.get(name) or (
+            "it has no effect on this scene's renders (an option the integrator does not use in this mode, or a "
+            "default the scene does not read where it matters): sweep another")
         out[name] = f"its {len(values)} values gave the same image{_how_alike(ulp)}{every}; {why}"
     return out
 
