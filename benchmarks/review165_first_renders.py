@@ -23,7 +23,8 @@ import json, sys, time
 import drjit as dr, mitsuba as mi
 import rcq, rcq.scenes
 from rcq.io.scene import render
-rcq.set_variant(sys.argv[1])
+variant = sys.argv[1]
+rcq.set_variant(variant)
 scene = mi.load_file(rcq.scenes.path("demo.xml"), res="64", spp="1")
 integ = scene.integrator()
 integ.set_options(order="post", samples_per_voxel=8.0)
