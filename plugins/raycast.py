@@ -392,7 +392,15 @@ def _same(a, b) -> bool:
 
 def _warn_inputs_changed(integrator, op, changed: list, what: str) -> None:
     """A UserWarning (review107) that the derivative ``what`` of ``op``'s image is taken at the scene's current
-    values, the ``changed`` ones named (as :func:`_warn_sensor_changed` says of a moved sensor)."""
+    values, the ``changed`` ones named (as :func:`_warn_sensor_changed` says of a moved sensor), by the keys
+    ``mi.traverse(scene)`` gives them (review164: a medium given by reference was named
+    'cube.interior_medium.scale' where the user's params hold 'med.scale')."""
+    scene = getattr(op, "scene", None)
+    if scene is not None:
+        try:
+            changed = integrator.renderer.traversal_names(scene, changed)
+        except Exception:  # noqa: BLE001 - the names image_inputs gave, as before
+            pass
     keys = ", ".join(map(repr, changed))
     message = (f"raycast: {keys} changed between mi.render and the {what} of the image it rendered: the gradient "
                "is taken at the current values (as Mitsuba's integrators take it, marching again), not of the "

@@ -79,6 +79,7 @@ from rcq.march.scatter import (
     env_draw,
     make_source,
     ray_seed,
+    refuse_spectral_scattering,
     samples_directions,
     with_environment,
 )
@@ -92,6 +93,7 @@ from rcq.volume.grid import (
     _shape_geometry,
     check_unseen_media,
     find_grids,
+    medium_prefix,
     probe_once,
     shape_bbox,
     volume_shapes,
@@ -866,15 +868,19 @@ class VolumeRenderer:
             return
         key = f"{g.shape_id}.interior_medium.sigma_t.data" if g.shape_id else "sigma_t.data"
         if (id(scene), key) not in self._negative_said and float(g.data.min()) < 0.0:
+            # the key as mi.traverse(scene) has it (review164: a medium given by reference, {'type': 'ref'}, is
+            # 'med.sigma_t.data', and the message's 'cube.interior_medium.sigma_t.data' was a KeyError)
+            prefix = medium_prefix(g.shapes[0] if g.shapes else None, scene)
+            named = key if prefix is None else prefix + "sigma_t.data"
             # (review123: an optimisation that forgot the tutorial's dr.clip met this at every step, the key unnamed)
             self._negative_said.add((id(scene), key))
             warnings.warn(
                 f"the sigma_t grid holds negative values (min {float(g.data.min()):.3g}; said once for "
-                f"{key!r} of this scene, not at each later step); physical "
+                f"{named!r} of this scene, not at each later step); physical "
                 "mode clamps extinction at 0 (as volpath's majorant-based tracking cannot use them either), and "
                 "the gradient is 0 where the interpolated extinction is clamped (a region driven below 0 gets none "
                 "that would raise it again); after an optimiser's step, clip before params.update(opt): "
-                f"opt[{key!r}] = dr.clip(opt[{key!r}], 0, ...)",
+                f"opt[{named!r}] = dr.clip(opt[{named!r}], 0, ...)",
                 stacklevel=3,
             )
         data_max = float(g.data.max())  # (once: a pass over the grid on the host, each rebuild of it)
@@ -981,6 +987,10 @@ class VolumeRenderer:
         environment = scene.environment() is not None and self.options.env_samples > 0
         if not self._volume_lights(g, scene_lights(scene, "scattering")) and not environment:
             return None
+        # it scatters: RGB only, refused here, before the march (review164: an environment's scattering in a
+        # spectral variant was refused inside the march's loop, its OptionError two causes down Dr.Jit's
+        # "dr.while_loop(): encountered an exception", where a delta light's was refused before it)
+        refuse_spectral_scattering()
         named = repr(g.shape_id) if g.shape_id else "a shape"  # (unquoted: no id; review153)
         if g.albedo is None and (g.albedo_grid is None or not g.albedo_grid[4]):
             # a coloured albedo grid (its channels differ somewhere): the first channel would scatter as grey
@@ -1429,6 +1439,25 @@ class VolumeRenderer:
         out.update({f"integrator.{k}": v for k, v in traversed.items()})
         out["integrator.tf"] = None if opts.tf is None else json.dumps(opts.tf.to_json(), sort_keys=True,
                                                                         default=list)
+        return out
+
+    def traversal_names(self, scene, keys) -> list:
+        """``keys`` of :meth:`image_inputs` as ``mi.traverse(scene)`` names them: a medium's
+        ``'<shape>.interior_medium.scale'`` becomes ``'med.scale'`` where the medium is declared at the scene's
+        top level (id ``med``, given to its shape by ``{'type': 'ref', 'id': 'med'}``), and a shape without an id
+        (``'volume 0'``) gets Mitsuba's ``object_<address>`` name (review164: the warning named keys the user's
+        ``params`` did not have). Read after :meth:`grids` (the names of its last call)."""
+        out = list(keys)
+        shapes = volume_shapes(scene)
+        if len(shapes) != len(self._key_names):
+            return out
+        for name, shape in zip(self._key_names, shapes, strict=True):
+            ours = f"{name}.interior_medium."
+            if not any(k.startswith(ours) for k in out):
+                continue
+            prefix = medium_prefix(shape, scene)
+            if prefix is not None and prefix != ours:
+                out = [prefix + k[len(ours):] if k.startswith(ours) else k for k in out]
         return out
 
     def uses_lights(self, scene) -> bool:

@@ -599,13 +599,18 @@ def sample_hg(wi, g: float, u):
     return mi.Frame3f(mi.Vector3f(wi)).to_world(mi.Vector3f(sin_theta * cos_phi, sin_theta * sin_phi, -cos_theta))
 
 
-def _color(spec):
-    """The variant's spectrum -> ``mi.Color3f`` (mono: grey); spectral variants are refused."""
+def refuse_spectral_scattering() -> None:
+    """OptionError in a spectral variant: single scattering's light is RGB (:func:`_color`)."""
     if mi.is_spectral:
         from rcq.backend import rgb_variant
 
         raise OptionError(f"raycast: variant {mi.variant()!r} is spectral: single scattering works in RGB; "
                           f"use an *_rgb or *_mono variant (e.g. {rgb_variant(mi.variant())})")
+
+
+def _color(spec):
+    """The variant's spectrum -> ``mi.Color3f`` (mono: grey); spectral variants are refused."""
+    refuse_spectral_scattering()
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
         v = spec[0] if dr.size_v(spec) == 1 else spec  # a Color1f: its one channel (a Float: itself)
         return mi.Color3f(v, v, v)

@@ -1238,6 +1238,29 @@ def _traversal_key(shape, scene=None) -> str:
     return f"'{shape.id()}.interior_medium.sigma_t.data'" if shape is not None and shape.id() else "'...sigma_t.data'"
 
 
+def medium_prefix(shape, scene) -> str | None:
+    """The prefix ``mi.traverse(scene)`` gives the parameters of the medium inside ``shape`` (``'med.'`` for a
+    medium declared at the scene's top level with id ``med`` and referenced by ``{'type': 'ref', 'id': 'med'}``
+    or ``<ref id="med" name="interior"/>``; ``'cube.interior_medium.'`` for one declared inside its shape;
+    ``'sensor.medium.'`` where the sensor's medium came first), or None where it is not found. review164:
+    messages built the second form from the shape's id alone, a key ``mi.traverse`` did not have for a medium
+    given by reference (``opt['cube.interior_medium.sigma_t.data']``: KeyError)."""
+    med = shape.interior_medium() if shape is not None else None
+    if scene is None or med is None:
+        return None
+    try:
+        own = [k for k, (_, _, node, _) in mi.traverse(med).properties.items()
+               if node is not None and node.ptr == med.ptr]  # the medium's own ('scale'), not its volumes'
+        for k, (_, _, node, _) in mi.traverse(scene).properties.items():
+            if node is not None and node.ptr == med.ptr:
+                for local in own:
+                    if k.endswith("." + local):
+                        return k[: len(k) - len(local)]
+    except Exception:  # noqa: BLE001 - a name for a message: the caller's own, as before
+        return None
+    return None
+
+
 class _LazyKey:
     """:func:`_traversal_key`, found where a message first formats it (traversing the scene costs a grid build
     nothing where its data is good)."""

@@ -1,0 +1,134 @@
+"""review164: a Mitsuba scripting user of rcq (``mi.load_dict`` scenes with media given by id, several sensors,
+films, the ``aov`` integrator, variants switched in one process, ``mi.traverse`` and an optimisation loop as
+Mitsuba's tutorials write it), raycast in place of volpath.
+
+Each test names what a user does, what happened before the fix and what happens now.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import rcq
+
+
+def _ball(n: int = 8) -> np.ndarray:
+    """An n^3 grid, 1 - r in the unit ball (r from the grid's centre, -1 to 1 across), 0 outside; (Z, Y, X, 1)."""
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, n)] * 3, indexing="ij")
+    return np.clip(1.0 - np.sqrt(x * x + y * y + z * z), 0.0, 1.0).astype(np.float32)[..., None]
+
+
+def _scene(integrator: dict, by_ref: bool = True, albedo: float = 0.0) -> dict:
+    """A Mitsuba user's dictionary: a cube with a null BSDF whose interior is a heterogeneous medium, declared at
+    the scene's top level with id 'med' and given by ``{'type': 'ref', 'id': 'med'}`` (``by_ref``), or inside the
+    cube (then Mitsuba's key is 'cube.interior_medium...'); a constant environment; one 8x6 box-filtered film."""
+    T = mi.ScalarTransform4f
+    medium = {"type": "heterogeneous", "albedo": albedo, "scale": 1.0,
+              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(4.0 * _ball()),
+                          "to_world": T().translate([-1, -1, -1]).scale(2)}}
+    d = {"type": "scene", "integrator": integrator,
+         "sensor": {"type": "perspective", "fov": 40,
+                    "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": 8, "height": 6, "rfilter": {"type": "box"}},
+                    "sampler": {"type": "independent", "sample_count": 4}},
+         "env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+         "cube": {"type": "cube", "bsdf": {"type": "null"}}}
+    if by_ref:
+        d["med"] = dict(medium, id="med")
+        d["cube"]["interior"] = {"type": "ref", "id": "med"}
+    else:
+        d["cube"]["interior"] = medium
+    return d
+
+
+def _chain(exc) -> list:
+    """An exception and every one behind it (Dr.Jit and Mitsuba wrap a plugin's error in their own)."""
+    out, seen = [], set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        out.append(exc)
+        exc = exc.__cause__ or exc.__context__
+    return out
+
+
+@pytest.mark.parametrize("by_ref", [True, False])
+def test_the_negative_data_warning_names_the_key_mi_traverse_gives(by_ref):
+    """A user declares the medium once at the scene's top level (``'med': {'type': 'heterogeneous', 'id': 'med',
+    ...}``) and gives it to the cube by ``'interior': {'type': 'ref', 'id': 'med'}``, as Mitsuba's documentation
+    shows for shared objects; ``mi.traverse(scene)`` names its grid ``'med.sigma_t.data'``. An optimiser's step
+    without the tutorial's ``dr.clip`` leaves negative voxels (here the data minus 0.5, min -0.5), and raycast warns,
+    telling the user to write ``opt[KEY] = dr.clip(opt[KEY], 0, ...)``. Before, KEY was built from the shape's id,
+    ``'cube.interior_medium.sigma_t.data'``: a key neither ``params`` nor the optimiser has (KeyError when copied).
+    Now it is ``'med.sigma_t.data'``, the key ``params`` holds; a medium declared inside the cube keeps
+    ``'cube.interior_medium.sigma_t.data'``, which is Mitsuba's key there."""
+    rcq.set_variant("llvm_ad_rgb")
+    scene = mi.load_dict(_scene({"type": "raycast"}, by_ref=by_ref))
+    params = mi.traverse(scene)
+    want = "med.sigma_t.data" if by_ref else "cube.interior_medium.sigma_t.data"
+    assert want in params.keys(), list(params.keys())
+    params[want] = mi.TensorXf(4.0 * _ball() - 0.5)
+    params.update()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mi.render(scene, spp=1)
+    said = [str(w.message) for w in caught if "negative values" in str(w.message)]
+    assert len(said) == 1, [str(w.message) for w in caught]
+    assert f"said once for {want!r}" in said[0] and f"opt[{want!r}] = dr.clip(opt[{want!r}], 0, ...)" in said[0], \
+        said[0]
+    if by_ref:
+        assert "interior_medium" not in said[0], said[0]
+
+
+def test_the_changed_between_render_and_backward_warning_names_the_users_keys():
+    """A user renders with a gradient on ``'med.sigma_t.data'`` (the medium given by reference, as above), then
+    ``params['med.scale'] = 2.0; params.update()`` before ``dr.backward``. raycast warns that the gradient is
+    taken at the current values, naming what changed. Before: "'cube.interior_medium.scale' changed between
+    mi.render and the backward pass", a key the user's ``params`` does not have. Now: "'med.scale' changed ...".
+    The gradient itself is the same either way (the warning's words alone changed)."""
+    rcq.set_variant("llvm_ad_rgb")
+    scene = mi.load_dict(_scene({"type": "raycast"}))
+    params = mi.traverse(scene)
+    key = "med.sigma_t.data"
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, spp=1, seed=0)
+    params["med.scale"] = 2.0
+    params.update()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        dr.backward(dr.mean(img, axis=None))
+    said = [str(w.message) for w in caught if "changed between mi.render" in str(w.message)]
+    assert len(said) == 1, [str(w.message) for w in caught]
+    assert said[0].startswith("raycast: 'med.scale' changed between"), said[0]
+    assert "med.scale" in params.keys()
+    assert np.abs(np.array(dr.grad(params[key]))).sum() > 0.0
+
+
+@pytest.mark.skipif("llvm_ad_spectral" not in mi.variants(), reason="no llvm_ad_spectral in this build")
+def test_a_scattering_environment_in_a_spectral_variant_is_refused_before_the_march():
+    """A user switches to ``llvm_ad_spectral`` (``mi.set_variant``) and renders the same scene with albedo 0.5
+    under the constant environment. Single scattering is RGB in rcq and refused in spectral variants (README,
+    "Limits"). Before: the refusal came from inside the march's symbolic loop, the error ``mi.render`` raised
+    being Dr.Jit's "error while performing a custom differentiable operation", behind it "dr.while_loop():
+    encountered an exception (see above)", and the OptionError only behind that (three exceptions, the second
+    Dr.Jit's loop). Now it is refused where the scene is found to scatter, before the march, as a delta light's was:
+    the OptionError ("is spectral: single scattering works in RGB; use an *_rgb or *_mono variant (e.g.
+    llvm_ad_rgb)") is the direct cause of ``mi.render``'s error, and no "while_loop" lies in between. The same
+    scene with albedo 0 (absorption alone) still renders there."""
+    try:
+        mi.set_variant("llvm_ad_spectral")
+        with pytest.raises(RuntimeError) as e:
+            mi.render(mi.load_dict(_scene({"type": "raycast", "samples_per_voxel": 4}, albedo=0.5)), spp=1)
+        chain = _chain(e.value)
+        assert len(chain) == 2 and isinstance(chain[1], rcq.errors.OptionError), [repr(x)[:120] for x in chain]
+        assert "is spectral: single scattering works in RGB" in str(chain[1]) and "llvm_ad_rgb" in str(chain[1])
+        assert not any("while_loop" in str(x) for x in chain)
+        img = np.array(mi.render(mi.load_dict(_scene({"type": "raycast"}, albedo=0.0)), spp=1))
+        assert img.shape == (6, 8, 3) and 0.0 < img.min() < 1.0, (img.shape, img.min())
+    finally:
+        mi.set_variant("llvm_ad_rgb")
