@@ -125,8 +125,11 @@ def refuse_spectral(opts) -> None:
 
 
 def _to_color(spec):
-    """The variant's spectrum -> ``mi.Color3f`` (mono: grey)."""
+    """The variant's spectrum -> ``mi.Color3f`` (mono: grey; a polarized variant's Mueller matrix by its
+    intensity, ``mi.unpolarized_spectrum``)."""
     _rgb_only()
+    if mi.is_polarized:
+        spec = mi.unpolarized_spectrum(spec)
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
         v = spec[0] if dr.size_v(spec) == 1 else spec  # a Color1f: its one channel (a Float: itself)
         return mi.Color3f(v, v, v)

@@ -132,3 +132,32 @@ def test_a_scattering_environment_in_a_spectral_variant_is_refused_before_the_ma
         assert img.shape == (6, 8, 3) and 0.0 < img.min() < 1.0, (img.shape, img.min())
     finally:
         mi.set_variant("llvm_ad_rgb")
+
+
+@pytest.mark.skipif("llvm_ad_mono_polarized" not in mi.variants(), reason="no llvm_ad_mono_polarized in this build")
+def test_an_environments_single_scattering_renders_in_a_polarized_variant_as_in_its_unpolarized_twin():
+    """A user switches to ``llvm_ad_mono_polarized`` (README, "Limits": the polarized variants render the
+    intensity as their unpolarized twins do) and renders the scene with albedo 0.5 under the constant
+    environment (radiance 1). Before: ``mi.render`` failed, deep in the march, with Color3f's "could not initialize
+    element with a value of type 'mitsuba.Spectrum'": the environment's ``eval`` returns a Mueller matrix there,
+    which the single-scattering source took as a colour (a delta light's scattering, and the environment seen
+    through the volume, rendered). Now the matrix is read by its intensity (its [0, 0] entry,
+    ``mi.unpolarized_spectrum``) and the image is ``llvm_ad_mono``'s bit for bit (a box filter: each pixel its
+    own samples; mean 0.834 of 8x6 pixels at 4 spp), brighter than absorption alone (albedo 0, mean 0.769: the
+    scattered light is there)."""
+    images = {}
+    try:
+        for variant in ("llvm_ad_mono", "llvm_ad_mono_polarized"):
+            mi.set_variant(variant)
+            for albedo in (0.0, 0.5):
+                scene = mi.load_dict(_scene({"type": "raycast", "samples_per_voxel": 4}, albedo=albedo))
+                images[variant, albedo] = np.array(mi.render(scene, spp=4, seed=1))
+    finally:
+        mi.set_variant("llvm_ad_rgb")
+    mono, polarized = images["llvm_ad_mono", 0.5], images["llvm_ad_mono_polarized", 0.5]
+    assert mono.shape == polarized.shape == (6, 8, 1)
+    assert np.array_equal(mono, polarized), np.abs(mono - polarized).max()
+    absorbed = images["llvm_ad_mono_polarized", 0.0]
+    assert np.array_equal(absorbed, images["llvm_ad_mono", 0.0])
+    # the medium's pixels gain the light it scatters (the background's stay 1)
+    assert (polarized - absorbed).max() > 0.05 and (polarized >= absorbed - 1e-6).all(), (polarized - absorbed).max()

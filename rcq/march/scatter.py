@@ -609,8 +609,14 @@ def refuse_spectral_scattering() -> None:
 
 
 def _color(spec):
-    """The variant's spectrum -> ``mi.Color3f`` (mono: grey); spectral variants are refused."""
+    """The variant's spectrum -> ``mi.Color3f`` (mono: grey); spectral variants are refused. A polarized
+    variant's Mueller matrix (what an emitter's ``eval`` returns there) is taken by its intensity, its [0, 0]
+    entry (``mi.unpolarized_spectrum``), as the unpolarized twin renders it (review164: the environment's single
+    scattering in ``llvm_ad_mono_polarized`` failed with Color3f's "could not initialize element with a value of
+    type 'mitsuba.Spectrum'" inside the march)."""
     refuse_spectral_scattering()
+    if mi.is_polarized:
+        spec = mi.unpolarized_spectrum(spec)
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
         v = spec[0] if dr.size_v(spec) == 1 else spec  # a Color1f: its one channel (a Float: itself)
         return mi.Color3f(v, v, v)
