@@ -161,3 +161,45 @@ def test_an_environments_single_scattering_renders_in_a_polarized_variant_as_in_
     assert np.array_equal(absorbed, images["llvm_ad_mono", 0.0])
     # the medium's pixels gain the light it scatters (the background's stay 1)
     assert (polarized - absorbed).max() > 0.05 and (polarized >= absorbed - 1e-6).all(), (polarized - absorbed).max()
+
+
+def test_a_shape_without_an_id_is_named_by_mitsubas_object_key(tmp_path):
+    """A user's XML scene gives its cube no id (as most of Mitsuba's examples do); ``mi.traverse`` names the grid
+    ``object_<address>.interior_medium.sigma_t.data``. The user renders with a gradient on it, changes the medium's
+    ``scale`` before ``dr.backward``, then assigns data with negative voxels. Before, the warnings named
+    ``'volume 0.interior_medium.scale'`` and ``'sigma_t.data'`` (``opt['sigma_t.data'] = dr.clip(...)``): neither is a
+    key of ``params``. Now they name Mitsuba's keys, the ones ``params`` holds."""
+    rcq.set_variant("llvm_ad_rgb")
+    vol = tmp_path / "ball.vol"
+    mi.VolumeGrid(4.0 * _ball()).write(str(vol))
+    scene = mi.load_string(f"""<scene version="3.0.0"><integrator type="raycast"/>
+        <sensor type="perspective"><transform name="to_world"><lookat origin="0,0,4" target="0,0,0" up="0,1,0"/>
+        </transform><film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="6"/>
+        <rfilter type="box"/></film></sensor>
+        <emitter type="constant"/>
+        <shape type="cube"><bsdf type="null"/><medium type="heterogeneous" name="interior">
+            <float name="albedo" value="0"/>
+            <volume type="gridvolume" name="sigma_t"><string name="filename" value="{vol}"/>
+                <transform name="to_world"><scale value="2"/><translate value="-1,-1,-1"/></transform></volume>
+        </medium></shape></scene>""")
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith(".interior_medium.sigma_t.data"))
+    scale = key.replace("sigma_t.data", "scale")
+    assert key.startswith("object_") and scale in params.keys(), list(params.keys())
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, spp=1, seed=0)
+    params[scale] = 2.0
+    params.update()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        dr.backward(dr.mean(img, axis=None))
+    said = [str(w.message) for w in caught if "changed between mi.render" in str(w.message)]
+    assert len(said) == 1 and said[0].startswith(f"raycast: {scale!r} changed between"), said
+    params[key] = mi.TensorXf(4.0 * _ball() - 0.5)
+    params.update()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mi.render(scene, spp=1)
+    said = [str(w.message) for w in caught if "negative values" in str(w.message)]
+    assert len(said) == 1 and f"opt[{key!r}] = dr.clip(opt[{key!r}], 0, ...)" in said[0], said
