@@ -306,6 +306,11 @@ def _sensor_changes(op) -> list:
 
     changed = []
     for key, then in seen:
+        if key.startswith("medium."):
+            # the sensor's medium: a volume's parameters, which _input_changes names by their keys (review164:
+            # a changed 'sensor.medium.scale' was said twice, once as the sensor 'changed (medium.scale)' with
+            # the advice to render each view with its own sensor object, which the user had not moved)
+            continue
         cur = now.get(key)
         if cur == then:
             continue

@@ -203,3 +203,39 @@ def test_a_shape_without_an_id_is_named_by_mitsubas_object_key(tmp_path):
         mi.render(scene, spp=1)
     said = [str(w.message) for w in caught if "negative values" in str(w.message)]
     assert len(said) == 1 and f"opt[{key!r}] = dr.clip(opt[{key!r}], 0, ...)" in said[0], said
+
+
+def test_a_change_of_the_sensors_medium_is_said_once_as_the_medium_not_as_a_moved_sensor():
+    """A user's camera sits inside the medium (``'medium': {'type': 'ref', 'id': 'med'}`` on the sensor, as
+    Mitsuba's documentation has it); ``mi.traverse`` then names the medium through the sensor,
+    ``'sensor.medium.scale'``. The user renders with a gradient on the grid, sets ``params['sensor.medium.scale'] =
+    2.0`` and calls ``dr.backward``. Before, two warnings: "'sensor' changed (medium.scale) ... render each view with
+    its own sensor object, or call dr.backward on each image before moving its sensor" (the camera had not moved)
+    and "'sensor.medium.scale' changed ...". Now one, the second. Moving the camera (its ``to_world``) is still said
+    as the sensor's change."""
+    rcq.set_variant("llvm_ad_rgb")
+    T = mi.ScalarTransform4f
+    d = _scene({"type": "raycast"})
+    d["sensor"]["to_world"] = T().look_at(origin=[0, 0, 0.5], target=[0, 0, -1], up=[0, 1, 0])
+    d["sensor"]["medium"] = {"type": "ref", "id": "med"}
+    scene = mi.load_dict(d)
+    params = mi.traverse(scene)
+    assert "sensor.medium.scale" in params.keys(), list(params.keys())
+    key = "sensor.medium.sigma_t.data"
+
+    def said_after(change) -> list:
+        dr.enable_grad(params[key])
+        params.update()
+        img = mi.render(scene, params, spp=1, seed=0)
+        change()
+        params.update()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            dr.backward(dr.mean(img, axis=None))
+        return [str(w.message) for w in caught if "between mi.render" in str(w.message)]
+
+    said = said_after(lambda: params.__setitem__("sensor.medium.scale", 2.0))
+    assert len(said) == 1 and said[0].startswith("raycast: 'sensor.medium.scale' changed between"), said
+    moved = T().look_at(origin=[0, 0.1, 0.5], target=[0, 0, -1], up=[0, 1, 0])
+    said = said_after(lambda: params.__setitem__("sensor.to_world", mi.AffineTransform4f(moved)))
+    assert len(said) == 1 and said[0].startswith("raycast: 'sensor' changed (to_world)"), said
