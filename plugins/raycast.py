@@ -138,6 +138,29 @@ def _refuse_frozen(what: str) -> None:
             "compiles nothing the second time)")
 
 
+def _refuse_nothing_to_render(scene, sensor, spp) -> None:
+    """OptionError where the rendered sensor's film has no pixels or its sample count is 0 (``spp`` 0 or not
+    given: the sampler's): Mitsuba's own render of either fails inside its kernels (Dr.Jit's "jit_var_shr(...):
+    operands have incompatible sizes" of a 0-pixel film) or kills the process (a sample count of 0 divides by
+    0: SIGFPE, exit 136), for volpath too. ``rcq render`` says the same before loading (``check_scene``);
+    here ``mi.render`` from Python does. An index out of range is left to Mitsuba's own error."""
+    if isinstance(sensor, int):
+        sensors = scene.sensors()
+        if not 0 <= sensor < len(sensors):
+            return
+        sensor = sensors[sensor]
+    if not isinstance(sensor, mi.Sensor):
+        return
+    w, h = (int(x) for x in sensor.film().crop_size())
+    if w == 0 or h == 0:
+        raise OptionError(f"raycast: image size must be positive (got {w}x{h}; the film's width and height, or its "
+                          "crop_width and crop_height)")
+    if not spp and int(sensor.sampler().sample_count()) == 0:
+        raise OptionError("raycast: the sensor's sample count is 0 (its sampler's sample_count): it must be a "
+                          "positive integer (or give mi.render(scene, spp=N)); Mitsuba's render would divide by it "
+                          "(SIGFPE)")
+
+
 def _refuse_other_variant(integrator) -> None:
     """RcqError where ``integrator`` was made in another Mitsuba variant than the current one (a session's
     ``mi.set_variant`` since): its class derives from that variant's base class, while ``mi``'s types are now
@@ -306,6 +329,11 @@ def _sensor_changes(op) -> list:
 
     changed = []
     for key, then in seen:
+        if key.startswith("medium."):
+            # the sensor's medium: a volume's parameters, which _input_changes names by their keys (review164:
+            # a changed 'sensor.medium.scale' was said twice, once as the sensor 'changed (medium.scale)' with
+            # the advice to render each view with its own sensor object, which the user had not moved)
+            continue
         cur = now.get(key)
         if cur == then:
             continue
@@ -392,7 +420,15 @@ def _same(a, b) -> bool:
 
 def _warn_inputs_changed(integrator, op, changed: list, what: str) -> None:
     """A UserWarning (review107) that the derivative ``what`` of ``op``'s image is taken at the scene's current
-    values, the ``changed`` ones named (as :func:`_warn_sensor_changed` says of a moved sensor)."""
+    values, the ``changed`` ones named (as :func:`_warn_sensor_changed` says of a moved sensor), by the keys
+    ``mi.traverse(scene)`` gives them (review164: a medium given by reference was named
+    'cube.interior_medium.scale' where the user's params hold 'med.scale')."""
+    scene = getattr(op, "scene", None)
+    if scene is not None:
+        try:
+            changed = integrator.renderer.traversal_names(scene, changed)
+        except Exception:  # noqa: BLE001 - the names image_inputs gave, as before
+            pass
     keys = ", ".join(map(repr, changed))
     message = (f"raycast: {keys} changed between mi.render and the {what} of the image it rendered: the gradient "
                "is taken at the current values (as Mitsuba's integrators take it, marching again), not of the "
@@ -535,6 +571,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
     # -- gradients --------------------------------------------------------------
     def _rays(self, scene, sensor, seed, spp):
         """The film prepared, a seeded sampler and the camera rays, as Mitsuba's AD integrators make them."""
+        _refuse_nothing_to_render(scene, sensor, spp)
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         self.renderer.sensor = sensor
@@ -839,6 +876,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
             # runs twice nested, each installing its Ctrl-C handler (ScopedSignalHandler)
             _before_nested_binding()
             return super().render(scene, sensor, seed, spp, develop, evaluate)
+        _refuse_nothing_to_render(scene, sensor, spp)
         # mi.render(scene, params): a derivative of this image is asked (Mitsuba's render op holds the
         # parameters): gradients enabled on what raycast does not differentiate (the camera, an emitter)
         # refused now, as render_forward / render_backward refuse them, not after the forward render
@@ -873,8 +911,16 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 keep = replay and self.renderer.keeps_final(scene, inputs)
                 # (a medium in a shape that is not its grid's box: the rays' pieces inside it, for the replay)
                 pieces = replay and self.renderer.keeps_pieces(scene)
+                # review165: the march's plans (a pre-integration table, a classified grid) made before Mitsuba
+                # traces the camera rays, and marched by every sample() of this render: made within that trace,
+                # a table's dr.eval evaluated the trace's scheduled variables with it, and the render that built
+                # a table compiled a march kernel that the later ones do not use (0.8 s more per process; a
+                # sweep's first preintegrated setting timed 0.40-0.50 s warm, its second render's compile, for
+                # renders of 0.03 s). One that fails is made again in sample(), which raises as before
+                self.renderer.prepare_plans(scene)
             except BaseException:  # a Ctrl-C while it reads a large grid too
                 self.renderer.sensor = None
+                self.renderer.release_plans()
                 raise
             self._rendering.depth = 1
             self._finals, self._keeping, self._pieces = ([] if replay else None), keep, pieces
@@ -916,6 +962,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 self._finals = None
                 self.renderer.sensor = None
                 self.renderer._piece_checks = None
+                self.renderer.release_plans()
 
     @_one_thread_at_a_time
     def sample(self, scene, sampler, ray, medium=None, active=True):

@@ -79,6 +79,7 @@ from rcq.march.scatter import (
     env_draw,
     make_source,
     ray_seed,
+    refuse_spectral_scattering,
     samples_directions,
     with_environment,
 )
@@ -92,6 +93,7 @@ from rcq.volume.grid import (
     _shape_geometry,
     check_unseen_media,
     find_grids,
+    medium_prefix,
     probe_once,
     shape_bbox,
     volume_shapes,
@@ -123,8 +125,11 @@ def refuse_spectral(opts) -> None:
 
 
 def _to_color(spec):
-    """The variant's spectrum -> ``mi.Color3f`` (mono: grey)."""
+    """The variant's spectrum -> ``mi.Color3f`` (mono: grey; a polarized variant's Mueller matrix by its
+    intensity, ``mi.unpolarized_spectrum``)."""
     _rgb_only()
+    if mi.is_polarized:
+        spec = mi.unpolarized_spectrum(spec)
     if dr.size_v(mi.Spectrum) == 1 or mi.is_monochromatic:
         v = spec[0] if dr.size_v(spec) == 1 else spec  # a Color1f: its one channel (a Float: itself)
         return mi.Color3f(v, v, v)
@@ -298,6 +303,100 @@ def _warn_flushed_opacities(grid: Grid, opts: RaycastOptions) -> None:
             f"takes this opacity; use 0 for it, or at least {least:.4g}", stacklevel=4)
 
 
+def _tf_opacities(tf) -> list[tuple[str, float]]:
+    """``(where, alpha)`` of the TF's positive opacities: a linear TF's control points, a window's or a Levoy
+    TF's ``alpha``; other kinds (differentiated arrays): none."""
+    if tf.kind == "linear":
+        rows = [(f"control point {i + 1} (value {row[0]:g})", float(row[4])) for i, row in enumerate(tf.points)]
+    elif tf.kind in ("window", "levoy"):
+        rows = [(f"{tf.kind} 'alpha'", float(tf.alpha))]
+    else:
+        return []
+    return [(w, a) for w, a in rows if a > 0.0]
+
+
+def _first_bits(nonzero, top: int) -> int | None:
+    """The fewest bits in 1 .. ``top`` for which ``nonzero(bits)`` holds, None where none does."""
+    return next((b for b in range(1, top + 1) if nonzero(b)), None)
+
+
+def _warn_rounded_opacities(grid: Grid, opts: RaycastOptions) -> None:
+    """A warning naming the TF's opacities that fixed point stores or composites as exactly 0 (review165).
+
+    ``accumulation_bits`` N: a sample's opacity enters the buffer as its N-bit code
+    (:func:`rcq.optics.composite.fixed.quantize`: floor(a' 2^N + 1/2) nearest, floor(a' 2^N) truncate), a' =
+    1 - (1 - alpha)^r on a whole step of r opacity units (h/f over ``opacity_unit_distance``; 1 without opacity
+    correction), the largest step there is (``error_target``'s are shorter, their a' smaller): code 0 where a' <
+    2^-(N+1) (nearest) or 2^-N (truncate), and such a sample adds nothing. ``storage_bits`` M with ``order=pre``:
+    the classified voxel's opacity is stored as round(alpha (2^M - 1)) / (2^M - 1) (of sqrt(alpha) with
+    ``alpha_encoding=sqrt``, :func:`rcq.volume.classify._store`): 0 where alpha (2^M - 1) < 1/2. Before, a sweep
+    of a step TF (opacity 0.8 from 300 HU) at f = 64 with 2 accumulation bits rendered the background alone
+    (a' = 0.0248 a step, half an LSB 0.125) and 8 bits dropped a CT's soft tissue (opacity 0.003, a' = 0.0015 at
+    f = 2 under 2^-9), without a word."""
+    rows = _tf_opacities(opts.tf)
+    if not rows:
+        return
+    h = grid.voxel_length
+    ratio = (h / opts.samples_per_voxel) / opts.opacity_unit(h) if opts.opacity_correction else 1.0
+    said = []
+    if opts.accumulation_bits:
+        n, rounding = opts.accumulation_bits, opts.rounding
+        half = 0.5 if rounding == "nearest" else 1.0  # the code is 0 below half an LSB (nearest) or one (truncate)
+
+        def step(a: float) -> float:  # a' on a whole step, in float64
+            return 1.0 if a >= 1.0 else -math.expm1(math.log1p(-a) * ratio)
+
+        lost = [(w, a, step(a)) for w, a in rows if step(a) * 2.0 ** n < half]
+        if lost:
+            least = min(ap for _, _, ap in lost)
+            need = _first_bits(lambda b: least * 2.0 ** b >= half, 32)
+            every = len(lost) == len(rows)
+            w, a, ap = max(lost, key=lambda r: r[2]) if every else lost[0]
+            more = f" (and {len(lost) - 1} more)" if len(lost) > 1 and not every else ""
+            what = (f"every opacity of the transfer function rounds to 0 (the largest, {w}: {a:.4g}, " if every
+                    else f"transfer function {w}{more}: opacity {a:.4g} rounds to 0 (")
+            step_said = (f"{ap:.4g} a step at samples_per_voxel={opts.samples_per_voxel:g}" if opts.opacity_correction
+                         else "taken as it is, opacity_correction=false")
+            keep = (f"{need} bits keep {'them all' if every or len(lost) > 1 else 'it'}" if need is not None
+                    else "no buffer of up to 32 bits keeps it")
+            said.append(
+                f"accumulation_bits={n} ({rounding}): {what}{step_said}, below the {n}-bit buffer's "
+                f"{'half ' if rounding == 'nearest' else ''}LSB {half * 2.0 ** -n:.4g}): "
+                + ("the volume adds nothing to the image (the background alone)" if every else
+                   "the medium renders as if the TF had opacity 0 there (the report's fog failure)")
+                + f"; {keep} (rcq bits), or use "
+                + ("fewer samples_per_voxel or " if opts.opacity_correction else "")
+                + "accumulation_bits=0 (float)")
+    if opts.storage_bits and opts.order == "pre":
+        m, sq = opts.storage_bits, opts.alpha_encoding == "sqrt"
+        levels = 2.0 ** m - 1.0
+
+        def stored(a: float, bits: int) -> bool:
+            return (math.sqrt(a) if sq else a) * (2.0 ** bits - 1.0) >= 0.5
+
+        lost = [(w, a) for w, a in rows if not stored(a, m)]
+        if lost:
+            least = min(a for _, a in lost)
+            need = _first_bits(lambda b: stored(least, b), 16)
+            w, a = lost[0]
+            more = f" (and {len(lost) - 1} more)" if len(lost) > 1 else ""
+            them = "them" if len(lost) > 1 else "it"
+            keep = (f"storage_bits={need} keeps {them}" if need is not None else
+                    f"no storage of up to 16 bits keeps {them}")
+            if not sq and math.sqrt(least) * levels >= 0.5:
+                keep += f" (alpha_encoding=sqrt in {m} bits, as {math.floor(math.sqrt(least) * levels + 0.5) ** 2:g}" \
+                        f"/{levels:g}^2)"
+            said.append(
+                f"storage_bits={m} ({opts.alpha_encoding}): transfer function {w}{more}: opacity {a:.4g} is stored "
+                f"as 0 (the smallest stored opacity is {(1.0 / levels) ** (2 if sq else 1):.4g}, and "
+                f"{'the square root of ' if sq else ''}an opacity below half of {1.0 / levels:.4g} rounds to 0): "
+                + ("the classified grid holds no opacity" if len(lost) == len(rows) else
+                   "the medium renders as if the TF had opacity 0 there")
+                + f"; {keep}, or use storage_bits=0 (float)")
+    for line in said:
+        warnings.warn("raycast: " + line, stacklevel=4)
+
+
 def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0), *, scatter=None,
               caches: dict | None = None, with_color: bool | None = None, behind: float = 0.0) -> MarchPlan:
     """The march's pieces for ``opts`` on ``grid``: ``lights`` shade (or scatter, with
@@ -310,6 +409,8 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     caches = caches if caches is not None else new_caches()
     if opts.tf is not None:
         _warn_flushed_opacities(grid, opts)
+        if opts.accumulation_bits or (opts.storage_bits and opts.order == "pre"):
+            _warn_rounded_opacities(grid, opts)
     inputs = json.dumps([[repr(li) for li in lights], [round(float(c), 6) for c in view], grid.scale])
     # the keys without the view: the caches keep the last two views' entries of one such family
     viewless = json.dumps([[repr(li) for li in lights], grid.scale])
@@ -866,15 +967,19 @@ class VolumeRenderer:
             return
         key = f"{g.shape_id}.interior_medium.sigma_t.data" if g.shape_id else "sigma_t.data"
         if (id(scene), key) not in self._negative_said and float(g.data.min()) < 0.0:
+            # the key as mi.traverse(scene) has it (review164: a medium given by reference, {'type': 'ref'}, is
+            # 'med.sigma_t.data', and the message's 'cube.interior_medium.sigma_t.data' was a KeyError)
+            prefix = medium_prefix(g.shapes[0] if g.shapes else None, scene)
+            named = key if prefix is None else prefix + "sigma_t.data"
             # (review123: an optimisation that forgot the tutorial's dr.clip met this at every step, the key unnamed)
             self._negative_said.add((id(scene), key))
             warnings.warn(
                 f"the sigma_t grid holds negative values (min {float(g.data.min()):.3g}; said once for "
-                f"{key!r} of this scene, not at each later step); physical "
+                f"{named!r} of this scene, not at each later step); physical "
                 "mode clamps extinction at 0 (as volpath's majorant-based tracking cannot use them either), and "
                 "the gradient is 0 where the interpolated extinction is clamped (a region driven below 0 gets none "
                 "that would raise it again); after an optimiser's step, clip before params.update(opt): "
-                f"opt[{key!r}] = dr.clip(opt[{key!r}], 0, ...)",
+                f"opt[{named!r}] = dr.clip(opt[{named!r}], 0, ...)",
                 stacklevel=3,
             )
         data_max = float(g.data.max())  # (once: a pass over the grid on the host, each rebuild of it)
@@ -981,6 +1086,10 @@ class VolumeRenderer:
         environment = scene.environment() is not None and self.options.env_samples > 0
         if not self._volume_lights(g, scene_lights(scene, "scattering")) and not environment:
             return None
+        # it scatters: RGB only, refused here, before the march (review164: an environment's scattering in a
+        # spectral variant was refused inside the march's loop, its OptionError two causes down Dr.Jit's
+        # "dr.while_loop(): encountered an exception", where a delta light's was refused before it)
+        refuse_spectral_scattering()
         named = repr(g.shape_id) if g.shape_id else "a shape"  # (unquoted: no id; review153)
         if g.albedo is None and (g.albedo_grid is None or not g.albedo_grid[4]):
             # a coloured albedo grid (its channels differ somewhere): the first channel would scatter as grey
@@ -1082,6 +1191,31 @@ class VolumeRenderer:
         """Raise the scene's problems (SceneError) before anything is traced."""
         self.grids(scene)
         self._lights_and_view(scene)
+
+    #: (id(scene), options, plans) made by :meth:`prepare_plans` for the render under way, else None
+    _render_plans = None
+
+    def prepare_plans(self, scene) -> None:
+        """Make the plans of the render about to start (its tables and classified grids built) before Mitsuba
+        traces its camera rays; :meth:`trace` marches them (review165: a table built within the trace evaluated
+        the trace's scheduled variables with it, and that render compiled a march kernel of its own, 0.8 s
+        more once a process). A failure leaves none: :meth:`trace` makes them again, raising there as before."""
+        self._render_plans = None
+        try:
+            self._render_plans = (id(scene), self.options, self.plans(scene))
+        except Exception:  # noqa: BLE001
+            pass
+
+    def release_plans(self) -> None:
+        """The render is over: its plans are made afresh by the next (:meth:`prepare_plans`)."""
+        self._render_plans = None
+
+    def _prepared_plans(self, scene) -> list[MarchPlan]:
+        """The render's plans where :meth:`prepare_plans` made them for this scene and these options, else made."""
+        made = self._render_plans
+        if made is not None and made[0] == id(scene) and made[1] is self.options:
+            return made[2]
+        return self.plans(scene)
 
     def plan(self, scene) -> MarchPlan:
         """The march's pieces for the current options and this scene's (first) volume, from the caches."""
@@ -1431,6 +1565,25 @@ class VolumeRenderer:
                                                                         default=list)
         return out
 
+    def traversal_names(self, scene, keys) -> list:
+        """``keys`` of :meth:`image_inputs` as ``mi.traverse(scene)`` names them: a medium's
+        ``'<shape>.interior_medium.scale'`` becomes ``'med.scale'`` where the medium is declared at the scene's
+        top level (id ``med``, given to its shape by ``{'type': 'ref', 'id': 'med'}``), and a shape without an id
+        (``'volume 0'``) gets Mitsuba's ``object_<address>`` name (review164: the warning named keys the user's
+        ``params`` did not have). Read after :meth:`grids` (the names of its last call)."""
+        out = list(keys)
+        shapes = volume_shapes(scene)
+        if len(shapes) != len(self._key_names):
+            return out
+        for name, shape in zip(self._key_names, shapes, strict=True):
+            ours = f"{name}.interior_medium."
+            if not any(k.startswith(ours) for k in out):
+                continue
+            prefix = medium_prefix(shape, scene)
+            if prefix is not None and prefix != ours:
+                out = [prefix + k[len(ours):] if k.startswith(ours) else k for k in out]
+        return out
+
     def uses_lights(self, scene) -> bool:
         """Whether the image takes the scene's delta lights (shading, or single scattering): then their values
         are among what it depends on (:meth:`image_inputs`). The environment is taken always (seen behind the
@@ -1617,12 +1770,12 @@ class VolumeRenderer:
         ``final``) are marched instead of walking the shape again. ``camera_checked``: the render of these very rays
         checked the camera (:meth:`_warn_camera_outside`) for this scene and sensor (the kept state's key holds
         them): not checked again (review139: its pose's read-back waited for the kernels in flight)."""
-        plans = self.plans(scene) if plan is None else [plan]
+        plans = self._prepared_plans(scene) if plan is None else [plan]
         if len(plans) == 1:
             # the environment's single scattering (a seed per ray from the sampler: the replay of
             # backward() draws the same directions from its clone's state)
             plans = [self._with_environment(plans[0], scene, ray, sampler, active)]
-        else:  # several volumes: one seed per ray for all of them (each sample hashes its own position)
+        else:  # several volumes: one seed per ray for all of them (each sample names itself by its piece and index)
             env = [self.scattering(scene, p.grid) if p.source is not None else None for p in plans]
             seed = None
             if sampler is not None and any(sc is not None and sc.environment for sc in env):
