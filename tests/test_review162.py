@@ -175,8 +175,9 @@ def test_a_volume_tf_file_beside_the_scene_is_found_from_the_xml_the_command_lin
 
 @pytest.mark.parametrize("flag", ["--raycast", "--param"])
 def test_the_rule_is_one_function_for_every_flag(tmp_path, monkeypatch, flag):
-    """The rule itself, on the hard cases, through ``rcq.io.scene.user_tf_files``: a name in the working folder is
-    kept as typed (the working folder's; a sweep's key unchanged), one beside the scene only becomes its absolute
+    """The rule itself, on the hard cases, through ``rcq.io.scene.user_tf_files``: a name in the working folder
+    becomes its absolute path (review168: kept as typed, the options took it for the file the scene's XML found by
+    that name; a sweep's key is the file's contents, unchanged), one beside the scene only becomes its absolute
     path, an absolute name is kept, a built-in kind (``linear``) is no file, a ``volume_tf`` entry given as options
     (``{"tf": "window.json", ...}``) keeps its other options, and a ``volume_tf`` that is no JSON object is left for
     the options to refuse (not refused here as a file)."""
@@ -188,13 +189,13 @@ def test_the_rule_is_one_function_for_every_flag(tmp_path, monkeypatch, flag):
     assert user_tf_files({"tf": "window.json"}, scene, flag, said.append) == {"tf": str(project / "window.json")}
     assert len(said) == 1 and said[0].startswith(f"{flag} tf=window.json: no 'window.json'"), said
     (work / "mine.json").write_text(_OTHER)
-    assert user_tf_files({"tf": "mine.json"}, scene, flag) == {"tf": "mine.json"}
+    assert user_tf_files({"tf": "mine.json"}, scene, flag) == {"tf": str(work / "mine.json")}
     assert user_tf_files({"tf": str(work / "x.json")}, scene, flag) == {"tf": str(work / "x.json")}
     assert user_tf_files({"tf": "linear", "tf_points": "0 0 0 0 0"}, scene, flag) == {"tf": "linear",
                                                                                      "tf_points": "0 0 0 0 0"}
     got = user_tf_files({"volume_tf": '{"box": {"tf": "window.json", "tf_lo": 0.2}, "b": "mine.json"}'}, scene, flag)
     assert json.loads(got["volume_tf"]) == {"box": {"tf": str(project / "window.json"), "tf_lo": 0.2},
-                                            "b": "mine.json"}
+                                            "b": str(work / "mine.json")}
     assert user_tf_files({"volume_tf": "[1, 2]"}, scene, flag) == {"volume_tf": "[1, 2]"}
 
 

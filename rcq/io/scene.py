@@ -362,7 +362,9 @@ def user_tf_files(opts: dict, scene_path: str, flag: str, notice=None, of: str =
     tf = out.get("tf")
     if isinstance(tf, str) and tf.endswith(".json"):
         found = user_file(tf, scene_path, f"{flag} tf={tf}", notice, "TF file", of)
-        out["tf"] = tf if found == os.path.abspath(tf) else found
+        # the absolute path even of the working folder's: a relative name would be looked up again by the options,
+        # which take a name the scene's XML gave as the file it found (a <path> folder's, review168)
+        out["tf"] = found
     text = out.get("volume_tf")
     if isinstance(text, str):
         try:
@@ -377,9 +379,9 @@ def user_tf_files(opts: dict, scene_path: str, flag: str, notice=None, of: str =
             if not (isinstance(name, str) and name.endswith(".json")) or os.path.isabs(name):
                 continue
             found = user_file(name, scene_path, f"{flag} volume_tf {shape_id!r}: {name}", notice, "TF file", of)
-            if found != os.path.abspath(name):  # (the working folder's: the name as typed, the key unchanged)
-                table[shape_id] = found if isinstance(given, str) else {**given, "tf": found}
-                changed = True
+            # (the working folder's too, by its absolute path: as ``tf``'s above)
+            table[shape_id] = found if isinstance(given, str) else {**given, "tf": found}
+            changed = True
         if changed:
             out["volume_tf"] = json.dumps(table)
     return out
