@@ -318,7 +318,10 @@ def coerce(opt: Option, value):
             raise _fail(name, "one or three numbers", value) from None
         # the value in a message: a string as written; numbers (a traversed mi.Color3f, NumPy's float64s) by their
         # digits, not NumPy 2's "(np.float64(2.0), np.float64(0.0), ...)"
-        got = repr(value) if isinstance(value, (str, int, float)) else "(" + ", ".join(shown(x) for x in rgb) + ")"
+        # (review168: a NumPy scalar, np.float64(2.0), is a float too: by its digits, "2.0"; a float32 one no tuple)
+        got = (repr(value) if isinstance(value, str) or type(value) in (int, float)
+               else shown(rgb[0]) if isinstance(value, (int, float, np.number))
+               else "(" + ", ".join(shown(x) for x in rgb) + ")")
         if len(rgb) == 1:
             rgb *= 3
         if len(rgb) != 3 or not all(math.isfinite(x) for x in rgb):

@@ -4,6 +4,7 @@ noise seeded by (piece, j), medium_box's frame kept on the grid)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from rcq import cli
 from rcq.io.images import read_exr
@@ -54,3 +55,21 @@ def test_a_raycast_tf_name_in_the_working_folder_is_that_file_where_the_xml_name
     typed, mine, theirs = (read_exr(f)[..., :3] for f in ("typed.exr", "work.exr", "tfs.exr"))
     assert np.abs(mine - theirs).max() > 0.5  # the two files render apart: the test can tell them
     np.testing.assert_array_equal(typed, mine)
+
+
+@pytest.mark.parametrize("value, said", [(np.float64(2.0), "(got 2.0)"), (np.float32(1.5), "(got 1.5)"),
+                                         (np.float64("nan"), "(got nan)"), (2.0, "(got 2.0)"), (2, "(got 2)"),
+                                         (np.array([2.0, 0.0, 0.0]), "(got (2.0, 0.0, 0.0))")])
+def test_a_numpy_scalar_colour_out_of_range_is_said_by_its_digits(value, said):
+    """A user's script sets a TF colour from NumPy arithmetic, ``RaycastOptions(tf="window", tf_color=np.float64(2.0),
+    ...)`` (a grey out of [0, 1]). review166 said numbers by their digits, not NumPy 2's reprs, for sequences; a
+    NumPy float64 scalar is a Python float too and was shown by its repr: "(got np.float64(2.0))" (NaN: "(got
+    np.float64(nan))"), a float32 scalar as a one-tuple "(got (1.5))". Now "(got 2.0)", "(got nan)", "(got 1.5)";
+    a Python float, int and a NumPy array are said as before."""
+    from rcq.errors import OptionError
+    from rcq.options import RaycastOptions
+
+    with pytest.raises(OptionError) as e:
+        RaycastOptions(tf="window", tf_lo=0.2, tf_hi=0.8, tf_color=value)
+    assert "'tf_color' must be one or three" in str(e.value) and said in str(e.value), str(e.value)
+    assert "np." not in str(e.value)
