@@ -202,49 +202,42 @@ def volume_files(path: str, defaults: dict) -> list[str]:
 
 def _volume_names(path: str, defaults: dict) -> list[tuple[str, str, str]]:
     """:func:`volume_files` with each one's name as the scene gives it (``$name`` filled) and as written."""
-    import re
     import xml.etree.ElementTree as ET
 
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
         raise SceneError(f"scene file {path!r} is not valid XML: {exc}{not_xml_hint(path)}") from None
-    values = {d.get("name"): d.get("value") for d in root.iter("default")}
-    values.update({k: str(v) for k, v in defaults.items()})
-    here = os.path.dirname(os.path.abspath(path))
-    folders = _resource_folders(root, values, here) + [here]
-    out = []
-    for vol in root.iter("volume"):
-        for s in vol.iter("string"):
-            if s.get("name") == "filename":
-                written = s.get("value", "")
-                name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), written)
-                found = [c for c in (os.path.join(f, name) for f in folders) if os.path.isfile(c)]
-                full = name if os.path.isabs(name) else (found + [os.path.join(here, name)])[0]
-                full = _or_working_folder(full, name)
-                if full.endswith(".vol"):
-                    out.append((full, name, written))
-    return out
+    strings = [s for vol in root.iter("volume") for s in vol.iter("string") if s.get("name") == "filename"]
+    return [f for f in _found_names(root, path, defaults, strings) if f[0].endswith(".vol")]
 
 
 def _tf_names(path: str, defines: dict) -> list[tuple[str, str, str]]:
     """The scene file's ``<string name="tf">`` ``.json`` files as :func:`_volume_names` gives its grids (found in its
     ``<path>`` folders, beside it, then in the working folder, as Mitsuba's resolver finds them while it loads)."""
+    root = _root(path)
+    strings = [el for el in root.iter("string") if el.get("name") == "tf"]
+    return [f for f in _found_names(root, path, defines, strings) if f[1].endswith(".json")]
+
+
+def _found_names(root, path: str, defines: dict, strings) -> list[tuple[str, str, str]]:
+    """``(full, name, written)`` of each ``<string>`` element of ``strings`` (of the scene ``root``, read from
+    ``path``): the file it names as Mitsuba's resolver finds it while the scene loads (its ``<path>`` folders, the
+    scene's folder, then the working folder), its value with ``$name`` filled from ``defines`` and the file's
+    ``<default>``s, and its value as written (review168: :func:`_volume_names`' and :func:`_tf_names`' one rule)."""
     import re
 
-    root = _root(path)
     values = {d.get("name"): d.get("value") for d in root.iter("default")}
     values.update({k: str(v) for k, v in defines.items()})
     here = os.path.dirname(os.path.abspath(path))
     folders = _resource_folders(root, values, here) + [here]
     out = []
-    for el in root.iter("string"):
+    for el in strings:
         written = el.get("value", "")
         name = re.sub(r"\$(\w+)", lambda m: values.get(m.group(1), m.group(0)), written)
-        if el.get("name") == "tf" and name.endswith(".json"):
-            found = [c for c in (os.path.join(f, name) for f in folders) if os.path.isfile(c)]
-            full = name if os.path.isabs(name) else _or_working_folder((found + [os.path.join(here, name)])[0], name)
-            out.append((full, name, written))
+        found = [c for c in (os.path.join(f, name) for f in folders) if os.path.isfile(c)]
+        full = name if os.path.isabs(name) else (found + [os.path.join(here, name)])[0]
+        out.append((_or_working_folder(full, name), name, written))
     return out
 
 
