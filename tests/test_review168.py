@@ -73,3 +73,63 @@ def test_a_numpy_scalar_colour_out_of_range_is_said_by_its_digits(value, said):
         RaycastOptions(tf="window", tf_lo=0.2, tf_hi=0.8, tf_color=value)
     assert "'tf_color' must be one or three" in str(e.value) and said in str(e.value), str(e.value)
     assert "np." not in str(e.value)
+
+
+def _sky_ball():
+    """A heterogeneous ball (radius 1, a 16^3 blob, scale 3, albedo 0.8) under a constant sky alone (the
+    environment's single scattering is all its light): its rays' pieces are the sphere's (``medium_intervals``)."""
+    import mitsuba as mi
+
+    c = -1 + 2 * (np.arange(16) + 0.5) / 16
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    data = np.maximum(0.0, 1.0 - (x * x + y * y + z * z) / 0.3).astype(np.float32)[..., None]
+    T = mi.ScalarTransform4f
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raycast"},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[1.25, 1.5, 3.5], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 12, "height": 12, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 2}},
+        "ball": {"type": "sphere", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.8, "scale": 3.0,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data),
+                                          "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+        "env": {"type": "constant", "radiance": 1.0}})
+
+
+def test_reverse_and_forward_mode_differentiate_the_same_sky_noise():
+    """A user differentiates the sky-lit ball's image with respect to its grid, once in reverse mode
+    (``render_backward`` of an image of ones, dotted with a direction) and once in forward mode (``render_forward``
+    along that direction), same seed. Both derive the same estimator only where the backward pass's primal march
+    and its replay draw the environment's directions that the forward pass draws: review163 names each sample by
+    (piece, j) (the ball's pieces) in place of its position's bits. Measured (llvm_ad_rgb): 3.265419282 and
+    3.265419303, 6e-9 apart relatively (the float32 sums' order); another seed's forward derivative, 3.409710713, is
+    4.4e-2 away (checked as over 1e-3: the test can tell a redraw). The code before agreed too (its draws were a
+    function of the sample's point, which the replay recomputes bit for bit). No fix: a property the review found
+    no test of."""
+    import drjit as dr
+    import mitsuba as mi
+
+    scene = _sky_ball()
+    key = "ball.interior_medium.sigma_t.data"
+    params = mi.traverse(scene)
+    shape = np.array(params[key]).shape
+    direction = mi.TensorXf(np.random.default_rng(0).normal(size=shape).astype(np.float32))
+    dr.enable_grad(params[key])
+    params.update()
+    image = mi.render(scene, seed=3, spp=2)
+    scene.integrator().render_backward(scene, params, dr.ones(mi.TensorXf, image.shape), seed=3, spp=2)
+    reverse = float((np.array(dr.grad(params[key]), np.float64) * np.array(direction, np.float64)).sum())
+
+    def forward(seed):
+        p = mi.traverse(scene)
+        dr.enable_grad(p[key])
+        p.update()
+        dr.set_grad(p[key], direction)
+        return float(np.array(scene.integrator().render_forward(scene, p, seed=seed, spp=2), np.float64).sum())
+
+    same, other = forward(3), forward(4)
+    print(f"reverse {reverse:.10g} forward {same:.10g} another seed {other:.10g}")
+    assert abs(same) > 1.0  # a derivative, not a zero
+    assert abs(reverse - same) <= 1e-5 * abs(same), (reverse, same)
+    assert abs(other - same) > 1e-3 * abs(same), (other, same)
