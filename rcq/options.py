@@ -730,7 +730,11 @@ class RaycastOptions:
                               "the scene's XML is found from its folder, one given to set_options from the working "
                               "folder (rcq's --raycast and --param: the working folder's, else the one beside the "
                               "scene); give its path from there, or an absolute one")
-        self._files[name] = os.path.abspath(found)
+        if os.path.abspath(found) != os.path.abspath(name):
+            # found through the resolver's folders (the scene's, its <path>s, while it loads): kept for the copies;
+            # the working folder's is looked up again, in the working folder of then (review168: after os.chdir,
+            # set_options(tf="w.json") rendered the first working folder's w.json)
+            self._files[name] = os.path.abspath(found)
         return found
 
     def _check_combination(self) -> None:
@@ -798,7 +802,7 @@ class RaycastOptions:
                     import mitsuba as mi
 
                     found = str(mi.file_resolver().resolve(name))
-                    if os.path.exists(found):
+                    if os.path.exists(found) and os.path.abspath(found) != os.path.abspath(name):  # (as _find)
                         self._files[name] = os.path.abspath(found)
                 continue
             keep = {k: self._values[k] for k in self._given if k != "volume_tf"}

@@ -133,3 +133,38 @@ def test_reverse_and_forward_mode_differentiate_the_same_sky_noise():
     assert abs(same) > 1.0  # a derivative, not a zero
     assert abs(reverse - same) <= 1e-5 * abs(same), (reverse, same)
     assert abs(other - same) > 1e-3 * abs(same), (other, same)
+
+
+@pytest.mark.parametrize("option", ["tf", "volume_tf"])
+def test_set_options_after_a_chdir_finds_a_tf_name_in_the_new_working_folder(tmp_path, monkeypatch, option):
+    """A Python session loads ``project/scene.xml`` (a linear TF), works in ``a/``: ``set_options(tf="w.json")``
+    (or ``volume_tf='{"box": "w.json"}'``) renders ``a/w.json``; then ``os.chdir("b")`` and the same call, to
+    render ``b/w.json`` (the options' rule: a name given to set_options is relative to the working folder). Before:
+    the options remembered the name as the file first found (review162's ``RaycastOptions._files``, meant for the
+    names the scene's XML gave, found from its folder), and rendered ``a/w.json`` again: max |difference| 0 to the
+    first image, 1.0 to ``b/w.json``'s absolute path's. Now ``b/w.json``: 0 to its absolute path's, 1.0 to ``a``'s
+    (a window 0.3..0.6 against 0.1..0.9 on a ramp 0..1)."""
+    import mitsuba as mi
+
+    for d in ("project", "a", "b"):
+        (tmp_path / d).mkdir()
+    _ramp(tmp_path / "project" / "g.vol")
+    (tmp_path / "project" / "scene.xml").write_text(_TF_SCENE.replace('<shape type="cube">',
+                                                                      '<shape type="cube" id="box">'))
+    (tmp_path / "a" / "w.json").write_text(_WINDOW)
+    (tmp_path / "b" / "w.json").write_text(_OTHER)
+    scene = mi.load_file(str(tmp_path / "project" / "scene.xml"))
+    integrator = scene.integrator()
+
+    def render(name):
+        value = name if option == "tf" else '{"box": "%s"}' % name
+        integrator.set_options(**{option: value})
+        return np.array(mi.render(scene, spp=1, seed=0))
+
+    monkeypatch.chdir(tmp_path / "a")
+    first = render("w.json")
+    monkeypatch.chdir(tmp_path / "b")
+    second = render("w.json")
+    by_path = render(str(tmp_path / "b" / "w.json"))
+    assert np.abs(by_path - first).max() > 0.5  # the two files render apart: the test can tell them
+    np.testing.assert_array_equal(second, by_path)
