@@ -386,6 +386,28 @@ def _unknown_hints(unknown) -> str:
     return f" ({'; '.join(said)})" if said else ""
 
 
+def _tf_file_names(changes: dict) -> set:
+    """The relative ``.json`` TF file names ``changes`` (options by name) give: ``tf``'s and a ``volume_tf``'s (a JSON
+    object's or a dict's values, names or options with a ``tf``); one that does not parse gives none (it is refused
+    as the options are validated)."""
+    out = set()
+    tf = changes.get("tf")
+    if isinstance(tf, str) and tf.endswith(".json"):
+        out.add(tf)
+    table = changes.get("volume_tf")
+    if isinstance(table, str):
+        try:
+            table = json.loads(table)
+        except ValueError:
+            table = None
+    if isinstance(table, dict):
+        for given in table.values():
+            name = given.get("tf") if isinstance(given, dict) else given
+            if isinstance(name, str) and name.endswith(".json"):
+                out.add(name)
+    return {n for n in out if not os.path.isabs(n)}
+
+
 class RaycastOptions:
     """The validated options of one ray-casting configuration.
 
@@ -400,7 +422,7 @@ class RaycastOptions:
     def __init__(self, _files: dict | None = None, **values):
         """The options given by name (XML names), the rest at their defaults. ``_files`` (from :meth:`with_`): the
         relative ``.json`` TF file names of the options this copy is made from, each -> the file it was found as
-        (:meth:`_find`)."""
+        and whether that is the working folder's (:meth:`_find`)."""
         unknown = sorted(set(values) - set(BY_NAME))
         if unknown:
             tracer = [k for k in unknown if k in PATH_TRACER_OPTIONS]
@@ -488,7 +510,11 @@ class RaycastOptions:
                 keep["tf_points"] = np.asarray(tf.points, dtype=np.float64)
             else:
                 keep.update({n: getattr(tf, _TF_FIELD[n]) for n in _TF_PARAMS[tf.kind]})
-        return RaycastOptions(_files=self._files, **{**keep, **changes})
+        files = self._files
+        named = _tf_file_names(changes)
+        if named:  # a name given again now is looked up again where it was the working folder's (review168)
+            files = {k: v for k, v in files.items() if not (k in named and v[1])}
+        return RaycastOptions(_files=files, **{**keep, **changes})
 
     def key(self, cache: str | None = None) -> str:
         """A key of the options that affect ``cache`` (all of them if None), from their declaration."""
@@ -714,8 +740,8 @@ class RaycastOptions:
 
         if os.path.isabs(name):
             return name
-        if name in self._files and os.path.exists(self._files[name]):
-            return self._files[name]
+        if name in self._files and os.path.exists(self._files[name][0]):
+            return self._files[name][0]
         resolver = mi.file_resolver()
         found = str(resolver.resolve(name))
         if not os.path.exists(found):
@@ -730,11 +756,11 @@ class RaycastOptions:
                               "the scene's XML is found from its folder, one given to set_options from the working "
                               "folder (rcq's --raycast and --param: the working folder's, else the one beside the "
                               "scene); give its path from there, or an absolute one")
-        if os.path.abspath(found) != os.path.abspath(name):
-            # found through the resolver's folders (the scene's, its <path>s, while it loads): kept for the copies;
-            # the working folder's is looked up again, in the working folder of then (review168: after os.chdir,
-            # set_options(tf="w.json") rendered the first working folder's w.json)
-            self._files[name] = os.path.abspath(found)
+        # kept for the copies, marked where it is the working folder's: given again (set_options, with_), that one
+        # is looked up again, in the working folder of then (review168: after os.chdir, set_options(tf="w.json")
+        # rendered the first working folder's w.json); one the resolver's folders gave (the scene's, its <path>s,
+        # while it loads) stays the file the scene's XML found
+        self._files[name] = (os.path.abspath(found), os.path.abspath(found) == os.path.abspath(name))
         return found
 
     def _check_combination(self) -> None:
@@ -802,8 +828,8 @@ class RaycastOptions:
                     import mitsuba as mi
 
                     found = str(mi.file_resolver().resolve(name))
-                    if os.path.exists(found) and os.path.abspath(found) != os.path.abspath(name):  # (as _find)
-                        self._files[name] = os.path.abspath(found)
+                    if os.path.exists(found):  # (as _find keeps it)
+                        self._files[name] = (os.path.abspath(found), os.path.abspath(found) == os.path.abspath(name))
                 continue
             keep = {k: self._values[k] for k in self._given if k != "volume_tf"}
             if "tf" in tf:

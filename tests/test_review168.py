@@ -168,3 +168,40 @@ def test_set_options_after_a_chdir_finds_a_tf_name_in_the_new_working_folder(tmp
     by_path = render(str(tmp_path / "b" / "w.json"))
     assert np.abs(by_path - first).max() > 0.5  # the two files render apart: the test can tell them
     np.testing.assert_array_equal(second, by_path)
+
+
+def test_an_xml_tf_file_of_the_working_folder_survives_a_chdir_and_an_option(tmp_path, monkeypatch):
+    """A Python session in ``project/`` loads ``scene.xml`` there (its integrator's ``tf="w.json"``, beside it: the
+    working folder's), then ``os.chdir("../elsewhere")`` (which holds another ``w.json``) and
+    ``set_options(samples_per_voxel=4)``: the copy must keep the file the XML's name was found as; then
+    ``set_options(tf="w.json")``, a name given there, is the working folder's of then (``elsewhere/w.json``). Before
+    (review162's memory of every find): the first right, the second the XML's file again (0 apart, 1.0 from
+    ``elsewhere/w.json``); with this review's first fix alone (the working folder's finds not kept) the first
+    rendered ``elsewhere/w.json`` (as before review162). Now both as meant, bit for bit the renders of the files'
+    absolute paths, which are 1.0 apart."""
+    import mitsuba as mi
+
+    project, elsewhere = tmp_path / "project", tmp_path / "elsewhere"
+    project.mkdir()
+    elsewhere.mkdir()
+    _ramp(project / "g.vol")
+    (project / "w.json").write_text(_WINDOW)
+    (elsewhere / "w.json").write_text(_OTHER)
+    (project / "scene.xml").write_text(_TF_SCENE.replace(_POINTS, "").replace(
+        '<string name="tf" value="linear"/>', '<string name="tf" value="w.json"/>'))
+    monkeypatch.chdir(project)
+    scene = mi.load_file("scene.xml")
+    integrator = scene.integrator()
+    monkeypatch.chdir(elsewhere)
+
+    def render(**opts):
+        integrator.set_options(**opts)
+        return np.array(mi.render(scene, spp=1, seed=0))
+
+    kept = render(samples_per_voxel=4)
+    xml_file = render(tf=str(project / "w.json"))
+    here = render(tf=str(elsewhere / "w.json"))
+    assert np.abs(xml_file - here).max() > 0.5  # the two files render apart
+    np.testing.assert_array_equal(kept, xml_file)
+    integrator.set_options(tf="w.json")  # given again, here: the working folder's now
+    np.testing.assert_array_equal(np.array(mi.render(scene, spp=1, seed=0)), here)
