@@ -1093,6 +1093,11 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         raise OptionError(f"compare: no medium has any extinction ({said}): raycast and volpath both render the "
                           "environment exactly, and the test would PASS on 0 values whatever raycast does; give "
                           "the medium a positive scale and sigma_t")
+    if not scene.emitters():  # no light at all: both render 0 in every pixel (review170)
+        raise OptionError("compare: the scene has no emitter (no <emitter>: no environment, light or area "
+                          "light), so raycast and volpath both render 0 in every pixel and the test would PASS on "
+                          "nothing; add a light, e.g. <emitter type=\"constant\"/> (a white sky, the light an "
+                          "absorbing medium shows through itself) or a directional one for the medium to scatter")
     # its NOTE of volpath's cost a finding too (review127: -q lost it, compare.json's findings did not hold it)
     nulls = dense_medium_check(scene, grids, mask, quick, finding, volpath_spp=volpath_spp, allow=allow_slow)
     outside = sensor_medium_outside(scene)
