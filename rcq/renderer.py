@@ -38,7 +38,7 @@ import numpy as np
 from rcq import backend
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
-from rcq.march.adjoint import Replay
+from rcq.march.adjoint import CellMarks, CellSlots, Replay, opaque_bricks
 from rcq.march.adjoint_tf import (
     PreAdjoint,
     TFAdjoint,
@@ -98,7 +98,7 @@ from rcq.volume.grid import (
     warn_undrawn_shapes,
 )
 from rcq.volume.lookup import PAD, DataLookup, fold_padding
-from rcq.volume.packed import TensorLookup
+from rcq.volume.packed import CellBricks, TensorLookup
 from rcq.volume.preintegrate import make_table, table_range
 
 
@@ -1891,6 +1891,9 @@ class VolumeRenderer:
                                   or (set(inputs) & set(TF_ARRAYS) and not final.get("tf_plan")
                                       and self._tf_final_plan(scene, inputs))):
             final = None  # a state of other bits than this primal's: marched again
+        # the bricks the render's samples lay in (review160: the replay's compacted packet flush), where its state is
+        # this primal's
+        marks = None if final is None else final.get("cell_marks")
         # a state (or the pieces alone) the forward render of these very rays kept: that render checked the camera
         kept_state = pieces is not None or final is not None
         if plan is None:
@@ -1974,8 +1977,15 @@ class VolumeRenderer:
                 attached = plan.grid.lookup
                 # TF mode by cells: post-classified by a linear TF of the value alone (its slopes: the explicit
                 # derivative; a gradient stencil, Phong's, stays with AD)
-                tf_cells = (self.tf_by_cells and colour and plan.opts.order == "post" and not plan.opts.needs_gradient
+                tf_cells = (colour and plan.opts.order == "post" and not plan.opts.needs_gradient
                             and getattr(plan.classify, "with_slopes", None) is not None)
+                # ... with the packet flush into a compacted array of the cells the skip flags leave (review160)
+                slots = None
+                if tf_cells and self.tf_compact_cells and self.by_cells and set(inputs) == {"sigma_t.data"} \
+                        and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
+                    slots = self._cell_slots(attached, marks, plan.opts.tf, rays * self.options.samples_per_voxel
+                                             * max(plan.grid.resolution))
+                tf_cells = tf_cells and (self.tf_by_cells or slots is not None)
                 rgba = None
                 if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
                     rgba = plan.classify.rgba
@@ -2007,7 +2017,10 @@ class VolumeRenderer:
                     rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
                     # about f samples per voxel along the box's longest side per ray (packed_pays' estimate)
                     samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
-                    replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick)
+                    if slots is not None:
+                        replay.by_cells(slots.bricks.rows, slots=slots)
+                    else:
+                        replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick)
                     plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=replay.cell_lookup))
                 # the replay of the forward render's own rays (its kept state: the same scene and sensor, checked
                 # by that render) reads no camera pose back (backward_checks_camera)
@@ -2049,6 +2062,15 @@ class VolumeRenderer:
                         if key in tf_inputs:
                             loss += dr.sum(dr.sum(value * grad))
                     dr.backward_from(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+            if replay.cells is not None and replay.cells_folded:  # the tensor's own gradient (review160's slots)
+                dr.eval(replay.cells)
+                with dr.resume_grad():
+                    data = inputs["sigma_t.data"].array
+                    dr.accum_grad(data, replay.cells)
+                    dr.enqueue(dr.ADMode.Backward, data)
+                    dr.traverse(dr.ADMode.Backward, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+                dr.eval()
+                return
             tensor = getattr(attached, "leaf_of", None)
             padded = replay.cells
             if padded is None and tensor is not None:
@@ -2169,6 +2191,54 @@ class VolumeRenderer:
     #: per cell, and the packet flush does not fit the MNI grid: BENCHMARKS.md, "Cheaper data gradients")
     tf_by_cells = False
 
+    #: TF mode's data gradient (post-classified, unshaded, a linear TF, the data alone asked) by cells with the
+    #: packet flush into a compacted array: a slot of 8 floats per place for the bricks of cells that the
+    #: forward's skip flags leave (:class:`rcq.march.adjoint.CellSlots`), one packet scatter-add per sample instead
+    #: of AD's eight scalar ones, the shares summed per voxel into the tensor's gradient after the replay
+    #: (review160). Only where the array fits :data:`rcq.march.adjoint.PACKED_BUDGET` and pays
+    #: (:meth:`rcq.march.adjoint.CellSlots.pays`); elsewhere (no skip flags: skipping off, nothing to skip) the
+    #: replay through AD as before. False: the code before
+    tf_compact_cells = True
+
+    def _marked_plan(self, scene):
+        """``(plan, marks)``: the forward's plan marking the bricks its samples lie in (:class:`CellMarks`) where the
+        gradient that follows takes the compacted packet flush (:attr:`tf_compact_cells`: the data alone asked, TF
+        mode post-classified by a linear TF, unshaded, clamped and trilinear), else ``(None, None)``."""
+        with dr.resume_grad():  # (mi.render suspends gradients while integrators run)
+            if any(dr.grad_enabled(v) for v in self.gradient_arrays.values()):  # (the TF's, Phong's)
+                return None, None
+        plan = self.plan(scene)
+        grid = plan.grid
+        if (plan.opts.tf is None or plan.opts.order != "post" or plan.opts.needs_gradient or not self.by_cells
+                or getattr(plan.classify, "with_slopes", None) is None or grid.wrap != "clamp"
+                or grid.filter != "trilinear" or set(self.gradient_inputs(scene)) != {"sigma_t.data"}):
+            return None, None
+        brick = self.cell_brick or 4
+        marks = CellMarks(grid.resolution, brick, brick - 1)
+        return dataclasses.replace(plan, marks=marks), marks
+
+    def _cell_slots(self, attached, marks, tf, samples: float):
+        """The replay's :class:`~rcq.march.adjoint.CellSlots`: the bricks the render's ``marks`` name whose cells can
+        have an opacity under ``tf`` (:func:`~rcq.march.adjoint.opaque_bricks`; it and the bricks, with the grid's
+        rows' values, kept: made once per grid and TF), or None where there are no marks or the array does not fit
+        or pay."""
+        if marks is None or self._grid is None or not hasattr(tf, "max_alpha_over") or not hasattr(tf, "points"):
+            return None
+        rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
+        if rows.format != "float32" or rows.res != marks.res:
+            return None
+        key = (marks.brick, marks.origin, np.asarray(tf.points, np.float64).tobytes())
+        kept = getattr(self, "_bricks_kept", None)
+        if kept is not None and kept[0] is rows and kept[1] == key:
+            bricks, opaque = kept[2:]
+        else:
+            bricks = CellBricks(rows, marks.brick, origin=marks.origin)
+            opaque = opaque_bricks(bricks, self._grid.data, tf)
+            self._bricks_kept = (rows, key, bricks, opaque)
+        marked = np.array(marks.flags).reshape(opaque.shape) != 0  # (a read-back: the render's kernel first)
+        slots = CellSlots(bricks, marked & opaque)
+        return slots if slots.pays(samples) else None
+
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
     by_cells = True
     #: the replay by cells' flush: True one packet of eight into a cell-major array, False eight scalar
@@ -2211,12 +2281,19 @@ class VolumeRenderer:
                 plan = (self._final_pre_plan(scene, inputs) if self.options.order == "pre"
                         else self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold))
                 final["tf_plan"] = True  # (backward takes a TF gradient's state only from it)
+        marks = None
+        if final is not None and state and plan is None and self.tf_compact_cells:
+            plan, marks = self._marked_plan(scene)
+            if marks is not None:
+                final["cell_marks"] = marks
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
                                         keep=keep)
         if final is not None and state:
             acc = keep["acc"]
             final.update(C=getattr(acc, "C", None), C_err=getattr(acc, "C_err", None), T=T)
             dr.schedule([final[k] for k in ("C", "C_err", "T") if final[k] is not None])
+            if marks is not None:
+                dr.schedule(marks.flags)
         if final is not None:
             if self.keep_intervals and keep.get("intervals") is not None:
                 # the rays' pieces inside the medium's shape (8 bytes a piece and ray), outputs of the same

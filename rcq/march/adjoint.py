@@ -67,11 +67,12 @@ from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from rcq.errors import OptionError
 from rcq.optics.composite.floating import FloatFrontToBack, ftb_weight
 from rcq.optics.opacity import TAU_MAX
-from rcq.volume.lookup import corner_weights
+from rcq.volume.lookup import PAD, clamped_cell, corner_weights
 from rcq.volume.packed import CellBricks
 
 
@@ -138,7 +139,8 @@ class Replay:
         #: the linear TF's explicit adjoint (:class:`rcq.march.adjoint_tf.TFAdjoint`), else None
         self.tf = None
 
-    def by_cells(self, lookup, packed: bool | None = None, samples: float = 0.0, brick: int | None = None) -> "Replay":
+    def by_cells(self, lookup, packed: bool | None = None, samples: float = 0.0, brick: int | None = None,
+                 slots: "CellSlots | None" = None) -> "Replay":
         r"""Physical mode without scattering, the grid's data the only parameter: the explicit adjoint.
 
         :math:`\tau_i = \max(v_i, 0)\,s\,\ell` with the trilinear value
@@ -167,14 +169,32 @@ class Replay:
         ``brick`` (with the packet flush): the cells in bricks of ``brick``\ :sup:`3`
         (:class:`~rcq.volume.packed.CellBricks`, :attr:`cell_lookup`), the packed array in the same order, where
         it fits the budget too; the same values and shares, the same sums bit for bit, fewer cache lines per
-        flush (review139). None: row by row."""
+        flush (review139). None: row by row.
+
+        ``slots`` (:class:`CellSlots`, review160): the packet flush into a compacted packed array, 8 floats per
+        place of the bricks that :attr:`CellSlots.table` gives a slot (the cells of the blocks the forward's skip
+        flags call non-empty: elsewhere every sample's share is 0, :class:`CellSlots` says why), and the shares
+        summed per voxel straight into the scene's (Z, Y, X) tensor (:func:`compact_corner_sums`):
+        :attr:`cells` is then that tensor's gradient (:attr:`cells_folded`), not the padded grid's. ``packed``,
+        ``brick`` and ``samples`` are the caller's to check (:meth:`CellSlots.pays`); the slots' bricks are
+        ``slots.bricks``."""
         check_cell_brick(brick)
         n = dr.width(lookup.array)
-        self.cells = dr.zeros(mi.Float, n)
         self._offsets = lookup.corner_offsets()
         self._packed = self._bricks = None
         #: what the replay's march reads the cells from: ``lookup``, or its :class:`~rcq.volume.packed.CellBricks`
         self.cell_lookup = lookup
+        #: the compacted packed array's slots (:class:`CellSlots`), or None
+        self._slots = slots
+        #: whether :attr:`cells` is the (Z, Y, X) tensor's gradient (the compacted array's sums) rather than the
+        #: padded grid's
+        self.cells_folded = slots is not None
+        if slots is not None:
+            self.cells = mi.Float(0.0)  # (the sums come at unwrap)
+            self._bricks = self.cell_lookup = slots.bricks
+            self._packed = dr.zeros(mi.Float, 8 * slots.places)
+            return self
+        self.cells = dr.zeros(mi.Float, n)
         if packed is None:
             packed = packed_pays(n, samples)
         # the bricks built only where they are used: where their packed array pays, or the packet was asked where
@@ -220,7 +240,9 @@ class Replay:
         each = self._each_sample()
         if not each:
             self._flush(state.base, state.g, state.base != NO_CELL)
-        if self._bricks is not None:
+        if self._slots is not None:
+            self.cells = compact_corner_sums(self._packed, self._slots)
+        elif self._bricks is not None:
             self.cells = self._bricks.corner_sums(self._packed)
         elif self._packed is not None:
             self.cells = corner_sums(self._packed, self._offsets, dr.width(self.cells))
@@ -289,6 +311,8 @@ class Replay:
         return tuple(out)
 
     def _flush(self, base, g, active):
+        if self._slots is not None:  # the place's slot: its brick's, the place's own index within the brick
+            base, active = self._slots.compact(base, active)
         if self._packed is not None:
             dr.scatter_reduce(dr.ReduceOp.Add, self._packed, _array_x(g), base, active, mode=packet_mode())
             return
@@ -445,3 +469,153 @@ def corner_sums(packed, offsets, n: int):
     for k, off in enumerate(offsets):
         total += dr.gather(mi.Float, packed, (idx - off) * 8 + k, idx >= off)
     return total
+
+
+class CellMarks:
+    r"""The bricks of :class:`~rcq.volume.packed.CellBricks` (``brick``\ :sup:`3` cells, its grid shifted by
+    ``origin``) that a render's samples lie in (review160): :meth:`mark` inside the march's loop (the render of the
+    rays whose gradient follows, :attr:`rcq.march.march.MarchPlan.marks`) stores 1 at the brick of the cell of each
+    active sample's point, the cell :meth:`CellBricks.cell <rcq.volume.packed.CellBricks.cell>` takes for that
+    point (:func:`~rcq.volume.lookup.clamped_cell`'s lower corner x0, c = x0 + 1), so the replay of those rays,
+    which takes the same points bit for bit, flushes only into marked bricks. Plain stores of the same value (no
+    reduction): a race between lanes writes 1 either way. :attr:`flags`: ``mi.UInt32``, one per brick."""
+
+    def __init__(self, res, brick: int, origin: int):
+        self.res, self.brick, self.origin = tuple(int(n) for n in res), brick, origin
+        self.shift = brick.bit_length() - 1
+        self.nb = CellBricks._bricks_per_axis(self.res, brick, origin)
+        self.flags = dr.zeros(mi.UInt32, self.nb[0] * self.nb[1] * self.nb[2])
+
+    def mark(self, p, active):
+        idx = mi.UInt32(0)
+        stride = 1
+        for axis in range(3):
+            _, x0 = clamped_cell(p[axis], self.res[axis])
+            q = mi.UInt32(x0 + float(1 + self.origin))  # c + origin, c = x0 + 1 in [0, N + 1]
+            idx += (q >> self.shift) * stride
+            stride *= self.nb[axis]
+        dr.scatter(self.flags, mi.UInt32(1), idx, active)
+
+
+class CellSlots:
+    r"""The compacted packed corner array of the replay by cells (review160): a slot of ``brick``\ :sup:`3`
+    places (8 floats each) for each brick of :class:`~rcq.volume.packed.CellBricks` that ``used`` names (the bricks
+    a render of the same rays marked, :class:`CellMarks`: every cell a replayed sample lies in), none for the
+    others.
+
+    :attr:`table` (``mi.UInt32``, one entry per brick of the bricks' order): the brick's slot, or :attr:`NONE`
+    (a sample there is masked out of the packet scatter: none where the marks came from the same samples);
+    :attr:`places`: the compacted array's places (slots times ``brick``\ :sup:`3`); :attr:`out_bricks`: the
+    bricks whose voxels can receive a share (the slots' bricks and their neighbours one brick up along any axes:
+    a voxel at place c is corner 1 of the cell at c - 1), which :func:`compact_corner_sums` visits."""
+
+    NONE = 0xFFFFFFFF
+
+    def __init__(self, bricks: CellBricks, used: np.ndarray):
+        """``used``: (nbz, nby, nbx) bool, the bricks (in ``bricks``' order, x fastest) that get a slot."""
+        self.bricks = bricks
+        used = np.asarray(used, dtype=bool).reshape(tuple(bricks.nb[::-1]))
+        self.count = int(used.sum())
+        slot = np.full(used.size, self.NONE, np.uint32)
+        slot[used.ravel()] = np.arange(self.count, dtype=np.uint32)
+        self.table = mi.UInt32(slot)
+        out = used.copy()
+        for axis in range(3):  # one brick up along each axis, in turn (all 8 shifts in the end)
+            shifted = np.zeros_like(out)
+            dst, src = [slice(None)] * 3, [slice(None)] * 3
+            dst[axis], src[axis] = slice(1, None), slice(None, -1)
+            shifted[tuple(dst)] = out[tuple(src)]
+            out |= shifted
+        self.out_bricks = mi.UInt32(np.flatnonzero(out.ravel()).astype(np.uint32))
+        self.B3 = bricks.brick**3
+        self.places = self.count * self.B3
+        #: the fraction of the bricks that get a slot
+        self.fraction = self.count / used.size
+        dr.eval(self.table, self.out_bricks)
+
+    def pays(self, samples: float) -> bool:
+        """Whether the compacted array (one copy per :func:`expand_copies`) fits :data:`PACKED_BUDGET` and about
+        ``samples`` replayed samples pay for it (:data:`PACKED_SAMPLES_PER_FLOAT`), as :func:`packed_pays`."""
+        floats = 8 * self.places * expand_copies()
+        return self.count > 0 and 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
+
+    def compact(self, place, active):
+        """``(index, active)``: the compacted place of the cell at ``place`` (its brick's slot times the brick's
+        places, plus its place within the brick), and ``active`` where its brick has a slot."""
+        slot = dr.gather(mi.UInt32, self.table, place >> (3 * self.bricks.shift), active)
+        return slot * self.B3 + (place & (self.B3 - 1)), active & (slot != self.NONE)
+
+
+def opaque_bricks(bricks: CellBricks, data: np.ndarray, tf) -> np.ndarray:
+    r"""(nbz, nby, nbx) bool: the bricks of ``bricks`` (review160) whose cells' corners, ``data`` ((Z, Y, X) float32,
+    the values the bricks hold), span a value range where the TF (``tf.max_alpha_over``) has a nonzero opacity:
+    the skip flags' rule (:func:`rcq.march.skip.empty_blocks`, with its widening by float32's interpolation
+    rounding) on each brick's own cells instead of a block's voxels and one beyond. Along one axis the cells at
+    c = x0 + 1 in [qB - origin, qB - origin + B - 1] (clipped to [0, N + 1]) read the voxels x0 and x0 + 1
+    clamped into [0, N - 1]; a sample of a cell interpolates its eight corners, so where the TF's opacity is 0
+    over their range its share is 0 (the opacity's and the colour's terms both carry a factor that is exactly 0:
+    :func:`rcq.march.skip.empty_blocks`, "Gradients"), and the brick needs no slot."""
+    res, B, nb, o = bricks.res, bricks.brick, bricks.nb, bricks.origin
+    lo = hi = np.asarray(data, dtype=np.float32)
+    for a in range(3):
+        ax, n = 2 - a, int(res[a])
+        c = np.arange(n + 2)  # the cells' coordinates along the axis
+        v0, v1 = np.clip(c - 1, 0, n - 1), np.clip(c, 0, n - 1)
+        lo = np.minimum(np.take(lo, v0, axis=ax), np.take(lo, v1, axis=ax))
+        hi = np.maximum(np.take(hi, v0, axis=ax), np.take(hi, v1, axis=ax))
+        starts = np.clip(np.arange(nb[a]) * B - o, 0, None)
+        starts = starts[starts < n + 2]  # (the bricks past the last cell hold none)
+        lo = np.minimum.reduceat(lo, starts, axis=ax)
+        hi = np.maximum.reduceat(hi, starts, axis=ax)
+    mn, mx = lo.astype(np.float64), hi.astype(np.float64)
+    margin = 5e-7 * np.maximum(np.abs(mx), np.abs(mn))
+    some = tf.max_alpha_over(mn - margin, mx + margin) > 0.0
+    used = np.zeros(tuple(nb[::-1]), bool)
+    used[:some.shape[0], :some.shape[1], :some.shape[2]] = some
+    return used
+
+
+def compact_corner_sums(packed, slots: CellSlots):
+    r"""The scene's (Z, Y, X) tensor's gradient from the compacted packed array (:class:`CellSlots`): per place
+    of :attr:`CellSlots.out_bricks` (a voxel at padded coordinates X = c + LO), the sum over the corners k of the
+    shares of the cell whose corner k it is, in :func:`corner_sums`' order and with
+    :meth:`~rcq.volume.packed.CellBricks.corner_sums`' rule for which cells exist, the cells without a slot
+    reading 0; then scatter-added to the voxel the padded place copies, :math:`\mathrm{clip}(X - PAD, 0, N - 1)`
+    per axis (the edge padding's adjoint, :func:`rcq.volume.lookup.fold_padding`'s map: the border places add to
+    the border voxel). No padded grid's gradient and no fold over it: only the slots' neighbourhood is visited."""
+    br = slots.bricks
+    B, s, B3, nb, o = br.brick, br.shift, slots.B3, br.nb, br.origin
+    j = dr.arange(mi.UInt32, dr.width(slots.out_bricks) * B3)
+    b = dr.gather(mi.UInt32, slots.out_bricks, j >> (3 * s))
+    loc = j & (B3 - 1)
+    # the places' coordinates c = X - LO (wrapping below the origin: far above every grid, refused below)
+    coords = ((b % nb[0]) * B + (loc & (B - 1)) - o, ((b // nb[0]) % nb[1]) * B + ((loc >> s) & (B - 1)) - o,
+              (b // (nb[0] * nb[1])) * B + (loc >> (2 * s)) - o)
+    axes = []
+    for a, c in enumerate(coords):
+        top = br.res[a] + PAD
+        per = []
+        for o in (0, 1):
+            cc = c - o  # the cell's coordinate (wraps below 0: then far above top, refused)
+            per.append((cc <= top - br.LO, br._term(cc, a)))
+        axes.append(per)
+    total = mi.Float(0.0)
+    for k in range(8):
+        bits = (k & 1, (k >> 1) & 1, (k >> 2) & 1)
+        (vx, tx), (vy, ty), (vz, tz) = (axes[a][bits[a]] for a in range(3))
+        idx, ok = slots.compact(tx + ty + tz, vx & vy & vz)
+        total += dr.gather(mi.Float, packed, idx * 8 + k, ok)
+    X, Y, Z = (int(n) for n in br.res)
+    inside, interior = mi.Bool(True), mi.Bool(True)
+    vox = []
+    for a, c in enumerate(coords):
+        n = int(br.res[a])
+        inside &= c <= n + 2  # a place a corner takes (X <= N + PAD + 1; not one below the origin)
+        interior &= (c >= 2) & (c <= n - 1)  # voxel c - 1 in [1, N - 2]: no other place copies it
+        vox.append(mi.UInt32(dr.clip(mi.Int32(c) - 1, 0, n - 1)))  # X - PAD = c - 1, clipped
+    out = dr.zeros(mi.Float, X * Y * Z)
+    idx = (vox[2] * Y + vox[1]) * X + vox[0]
+    # an interior voxel's one place stores its sum; a border voxel's (2 or 3 places per axis) add up
+    dr.scatter(out, total, idx, inside & interior)
+    dr.scatter_reduce(dr.ReduceOp.Add, out, total, idx, inside & ~interior & (total != 0.0))
+    return out

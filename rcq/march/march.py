@@ -69,6 +69,9 @@ class MarchPlan:
     skipper: Skipper | None = None
     #: the loop's Dr.Jit mode: None (symbolic, one kernel) or "evaluated" (a kernel per step)
     loop_mode: str | None = None
+    #: a gradient's render marks the bricks of the cells its samples lie in (:class:`rcq.march.adjoint.CellMarks`,
+    #: review160), or None
+    marks: object = None
 
     @property
     def nested_loops(self) -> bool:
@@ -311,6 +314,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     # Only plain callables and Dr.Jit values may be read inside the loop:
     # dataclasses there would become (checked) loop state.
     lookup, classify, source = grid.lookup, plan.classify, plan.source
+    mark = None if plan.marks is None or replay is not None else plan.marks.mark
     table = plan.table if level is None else plan.table.bind(level)  # error_target: each ray's level's table
     table_lookup = None if table is None else table.lookup
     table_depth = None if table is None else table.partial_depth
@@ -379,6 +383,8 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
         s, e = segments.bounds(j, t0, t1, dt, n, offset)
         length = e - s
         t_mid = 0.5 * (s + e)
+        if mark is not None:  # (the replay's cell is that of this very point: lookup.cell(a + b * t_mid))
+            mark(a + b * t_mid, active)
         v = v_ahead
         i_next = i
         if ahead:

@@ -266,23 +266,29 @@ class CellBricks:
     #: the lowest padded coordinate a cell's corner takes (:func:`rcq.volume.lookup._cell`'s clamp at -1)
     LO = PAD - 1
 
-    def __init__(self, rows: DataLookup, brick: int = 4):
+    def __init__(self, rows: DataLookup, brick: int = 4, origin: int = 0):
         if rows.format != "float32" or rows.wrap != "clamp" or rows.filter != "trilinear":
             raise OptionError("CellBricks: a float32 row lookup with wrap 'clamp' and the trilinear filter, not "
                               f"{rows.format} {rows.wrap} {rows.filter}")
         if type(brick) is not int or brick < 1 or brick & (brick - 1):
             raise OptionError(f"CellBricks: brick must be a power of two, a whole number (1, 2, 4, 8, ...), not "
                               f"{brick!r} (VolumeRenderer.cell_brick)")
+        if type(origin) is not int or not 0 <= origin < brick:
+            raise OptionError(f"CellBricks: origin must be a whole number in [0, brick), not {origin!r}")
         self.rows, self.res, self.brick = rows, rows.res, brick
+        #: the bricks' grid shifted by this many places per axis (review160): coordinate c = X - LO sits at
+        #: c + origin, so that with ``origin = brick - 1`` the cells of a skip block of 2 bricks (c in [kb + 1,
+        #: kb + k], :class:`rcq.march.adjoint.CellSlots`) fill whole bricks; 0 (the default): the layout before
+        self.origin = origin
         self.shift = brick.bit_length() - 1
         self.padded = tuple(n + 2 * PAD for n in self.res)  # (X, Y, Z) padded
         #: per axis the corners' coordinates X - LO in [0, N + 2]
         self.extent = tuple(n + 3 for n in self.res)
-        nb = self._bricks_per_axis(self.res, brick)
+        nb = self.nb = self._bricks_per_axis(self.res, brick, origin)
         B3 = brick**3
         self.brick_strides = (B3, B3 * nb[0], B3 * nb[0] * nb[1])
         #: places in all (the packed corner array has 8 floats per place)
-        self.places = self.places_of(self.res, brick)
+        self.places = self.places_of(self.res, brick, origin)
         if 8 * self.places >= 2**32:
             raise OptionError(f"CellBricks: the packed corner array of a {'x'.join(map(str, self.res))} grid (8 floats "
                               f"for each of {self.places} places) has more floats than 32-bit indices reach: leave "
@@ -293,27 +299,31 @@ class CellBricks:
         b = j >> (3 * s)
         PX, PY, PZ = self.padded
         top = [p - 1 - self.LO for p in self.padded]
-        x = dr.minimum((b % nb[0]) * brick + (j & m), top[0]) + self.LO
-        y = dr.minimum(((b // nb[0]) % nb[1]) * brick + ((j >> s) & m), top[1]) + self.LO
-        z = dr.minimum((b // (nb[0] * nb[1])) * brick + ((j >> (2 * s)) & m), top[2]) + self.LO
+        o = origin  # (a place below the origin, which no cell takes, holds the first voxel's value)
+        x = dr.minimum(dr.maximum((b % nb[0]) * brick + (j & m), o) - o, top[0]) + self.LO
+        y = dr.minimum(dr.maximum(((b // nb[0]) % nb[1]) * brick + ((j >> s) & m), o) - o, top[1]) + self.LO
+        z = dr.minimum(dr.maximum((b // (nb[0] * nb[1])) * brick + ((j >> (2 * s)) & m), o) - o, top[2]) + self.LO
         self.array = dr.gather(mi.Float, rows.array, (z * PY + y) * PX + x)
         dr.eval(self.array)
 
     @staticmethod
-    def _bricks_per_axis(res, brick: int) -> list[int]:
-        """Bricks along each axis (x, y, z): the corners' N + 3 coordinates rounded up to whole bricks."""
-        return [-(-(int(n) + 3) // brick) for n in res]
+    def _bricks_per_axis(res, brick: int, origin: int = 0) -> list[int]:
+        """Bricks along each axis (x, y, z): the corners' N + 3 coordinates (from ``origin`` on) rounded up to whole
+        bricks."""
+        return [-(-(int(n) + 3 + origin) // brick) for n in res]
 
     @classmethod
-    def places_of(cls, res, brick: int) -> int:
+    def places_of(cls, res, brick: int, origin: int = 0) -> int:
         r"""How many places (8 floats of the packed corner array each) the bricks of ``brick``\ :sup:`3` hold for a
         grid of ``res`` = (X, Y, Z) voxels, as :attr:`places` of one built: known before building it (its values'
         gather over every place, review154)."""
-        nb = cls._bricks_per_axis(res, brick)
+        nb = cls._bricks_per_axis(res, brick, origin)
         return brick**3 * nb[0] * nb[1] * nb[2]
 
     def _term(self, X, axis: int):
         """The part of a place that the coordinate X - LO (``X``, ``mi.UInt32``) along ``axis`` gives."""
+        if self.origin:
+            X = X + self.origin
         local = X & (self.brick - 1)
         return (X >> self.shift) * self.brick_strides[axis] + (local << (self.shift * axis) if axis else local)
 
