@@ -1981,7 +1981,8 @@ class VolumeRenderer:
                             and getattr(plan.classify, "with_slopes", None) is not None)
                 # ... with the packet flush into a compacted array of the cells the skip flags leave (review160)
                 slots = None
-                if tf_cells and self.tf_compact_cells and self.by_cells and set(inputs) == {"sigma_t.data"} \
+                if tf_cells and self.tf_compact_cells and self.by_cells and self.packed_cells is None \
+                        and set(inputs) == {"sigma_t.data"} \
                         and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
                     slots = self._cell_slots(attached, marks, plan.opts.tf, rays * self.options.samples_per_voxel
                                              * max(plan.grid.resolution))
@@ -2196,8 +2197,9 @@ class VolumeRenderer:
     #: forward's skip flags leave (:class:`rcq.march.adjoint.CellSlots`), one packet scatter-add per sample instead
     #: of AD's eight scalar ones, the shares summed per voxel into the tensor's gradient after the replay
     #: (review160). Only where the array fits :data:`rcq.march.adjoint.PACKED_BUDGET` and pays
-    #: (:meth:`rcq.march.adjoint.CellSlots.pays`); elsewhere (no skip flags: skipping off, nothing to skip) the
-    #: replay through AD as before. False: the code before
+    #: (:meth:`rcq.march.adjoint.CellSlots.pays`), with :attr:`packed_cells` None and the render's state kept for
+    #: the backward (its marks come with it); elsewhere the replay through AD (or :attr:`tf_by_cells`' rows) as
+    #: before. False: the code before
     tf_compact_cells = True
 
     def _marked_plan(self, scene):
@@ -2210,6 +2212,7 @@ class VolumeRenderer:
         plan = self.plan(scene)
         grid = plan.grid
         if (plan.opts.tf is None or plan.opts.order != "post" or plan.opts.needs_gradient or not self.by_cells
+                or self.packed_cells is not None
                 or getattr(plan.classify, "with_slopes", None) is None or grid.wrap != "clamp"
                 or grid.filter != "trilinear" or set(self.gradient_inputs(scene)) != {"sigma_t.data"}):
             return None, None

@@ -615,7 +615,10 @@ def compact_corner_sums(packed, slots: CellSlots):
         vox.append(mi.UInt32(dr.clip(mi.Int32(c) - 1, 0, n - 1)))  # X - PAD = c - 1, clipped
     out = dr.zeros(mi.Float, X * Y * Z)
     idx = (vox[2] * Y + vox[1]) * X + vox[0]
-    # an interior voxel's one place stores its sum; a border voxel's (2 or 3 places per axis) add up
+    # an interior voxel's one place stores its sum; a border voxel's (2 or 3 places per axis) add up, atomically in
+    # place (Local: not Expand, which Dr.Jit's Auto picks on the CPU below a million entries, whose per-thread copies
+    # summed back over the target lost the plain stores beside them on two threads: measured, tests/test_review160.py)
     dr.scatter(out, total, idx, inside & interior)
-    dr.scatter_reduce(dr.ReduceOp.Add, out, total, idx, inside & ~interior & (total != 0.0))
+    dr.scatter_reduce(dr.ReduceOp.Add, out, total, idx, inside & ~interior & (total != 0.0),
+                      mode=dr.ReduceMode.Local)
     return out
