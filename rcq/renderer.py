@@ -2206,6 +2206,8 @@ class VolumeRenderer:
         """``(plan, marks)``: the forward's plan marking the bricks its samples lie in (:class:`CellMarks`) where the
         gradient that follows takes the compacted packet flush (:attr:`tf_compact_cells`: the data alone asked, TF
         mode post-classified by a linear TF, unshaded, clamped and trilinear), else ``(None, None)``."""
+        if self.options.tf is None:  # (physical mode: no plan looked up)
+            return None, None
         with dr.resume_grad():  # (mi.render suspends gradients while integrators run)
             if any(dr.grad_enabled(v) for v in self.gradient_arrays.values()):  # (the TF's, Phong's)
                 return None, None
