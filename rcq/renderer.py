@@ -38,7 +38,7 @@ import numpy as np
 from rcq import backend
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
-from rcq.march.adjoint import CellMarks, CellSlots, Replay, opaque_bricks
+from rcq.march.adjoint import CellMarks, CellSlots, Replay, block_bricks
 from rcq.march.adjoint_tf import (
     PreAdjoint,
     TFAdjoint,
@@ -98,7 +98,7 @@ from rcq.volume.grid import (
     warn_undrawn_shapes,
 )
 from rcq.volume.lookup import PAD, DataLookup, fold_padding
-from rcq.volume.packed import CellBricks, TensorLookup
+from rcq.volume.packed import CellBricks, TensorCells, TensorLookup
 from rcq.volume.preintegrate import make_table, table_range
 
 
@@ -1984,7 +1984,7 @@ class VolumeRenderer:
                 if tf_cells and self.tf_compact_cells and self.by_cells and self.packed_cells is None \
                         and set(inputs) == {"sigma_t.data"} \
                         and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
-                    slots = self._cell_slots(attached, marks, plan.opts.tf, rays * self.options.samples_per_voxel
+                    slots = self._cell_slots(plan, attached, marks, rays * self.options.samples_per_voxel
                                              * max(plan.grid.resolution))
                 tf_cells = tf_cells and (self.tf_by_cells or slots is not None)
                 rgba = None
@@ -2019,7 +2019,7 @@ class VolumeRenderer:
                     # about f samples per voxel along the box's longest side per ray (packed_pays' estimate)
                     samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
                     if slots is not None:
-                        replay.by_cells(slots.bricks.rows, slots=slots)
+                        replay.by_cells(slots.bricks, slots=slots)
                     else:
                         replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick)
                     plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=replay.cell_lookup))
@@ -2222,26 +2222,31 @@ class VolumeRenderer:
         marks = CellMarks(grid.resolution, brick, brick - 1)
         return dataclasses.replace(plan, marks=marks), marks
 
-    def _cell_slots(self, attached, marks, tf, samples: float):
-        """The replay's :class:`~rcq.march.adjoint.CellSlots`: the bricks the render's ``marks`` name whose cells can
-        have an opacity under ``tf`` (:func:`~rcq.march.adjoint.opaque_bricks`; it and the bricks, with the grid's
-        rows' values, kept: made once per grid and TF), or None where there are no marks or the array does not fit
-        or pay."""
-        if marks is None or self._grid is None or not hasattr(tf, "max_alpha_over") or not hasattr(tf, "points"):
+    def _cell_slots(self, plan, attached, marks, samples: float):
+        """The replay's :class:`~rcq.march.adjoint.CellSlots`: the bricks the render's ``marks`` name with a cell in a
+        block the gradient plan's skip flags call non-empty (:func:`~rcq.march.adjoint.block_bricks`, kept with the
+        flags), the cells read from the scene's tensor in place (:class:`~rcq.volume.packed.TensorCells`: nothing
+        gathered, a grid with new data costs nothing) or from the plan's padded copy (its bricks gathered); None
+        where there are no marks or the array does not fit or pay."""
+        if marks is None:
             return None
-        rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
-        if rows.format != "float32" or rows.res != marks.res:
-            return None
-        key = (marks.brick, marks.origin, np.asarray(tf.points, np.float64).tobytes())
-        kept = getattr(self, "_bricks_kept", None)
-        if kept is not None and kept[0] is rows and kept[1] == key:
-            bricks, opaque = kept[2:]
+        if type(attached) is TensorLookup and attached.wrap == "clamp" and tuple(attached.res) == marks.res:
+            bricks = TensorCells(TensorLookup.of(dr.detach(attached.array), attached.res, attached.wrap), marks.brick,
+                                 marks.origin)
+        elif type(attached) is DataLookup and attached.format == "float32" and tuple(attached.res) == marks.res:
+            bricks = CellBricks(attached.detached(), marks.brick, origin=marks.origin)
         else:
-            bricks = CellBricks(rows, marks.brick, origin=marks.origin)
-            opaque = opaque_bricks(bricks, self._grid.data, tf)
-            self._bricks_kept = (rows, key, bricks, opaque)
-        marked = np.array(marks.flags).reshape(opaque.shape) != 0  # (a read-back: the render's kernel first)
-        slots = CellSlots(bricks, marked & opaque)
+            return None
+        used = np.array(marks.flags).reshape(tuple(bricks.nb[::-1])) != 0  # (a read-back: the render's kernel first)
+        skipper = plan.skipper
+        if skipper is not None and skipper.skips:
+            kept = getattr(self, "_blocks_kept", None)
+            if kept is None or kept[0] is not skipper or kept[1] != (marks.brick, marks.origin):
+                empty = np.array(skipper.flags, dtype=np.float32).reshape(tuple(skipper.nb[::-1])) > 0.0
+                kept = self._blocks_kept = (skipper, (marks.brick, marks.origin),
+                                            block_bricks(bricks, empty, skipper.k))
+            used &= kept[2]
+        slots = CellSlots(bricks, used)
         return slots if slots.pays(samples) else None
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD

@@ -6,9 +6,10 @@ the MNI scan at 256^2). Before, the replay went through Dr.Jit's AD: eight scala
 tensor's 35 MB gradient (``ReduceMode.Local``: a loop over each packet's lanes per scatter, plus an atomic), the
 gradient 3.63 to 3.96 forward renders idle (session 20). Now (``VolumeRenderer.tf_compact_cells``, on) the gradient's
 render marks the 4^3-cell bricks its samples lie in (:class:`rcq.march.adjoint.CellMarks`), the replay writes each
-sample's eight corner shares as one ``Expand`` packet into a compacted array of the bricks both marked and able to have
-an opacity (:class:`~rcq.march.adjoint.CellSlots`, :func:`~rcq.march.adjoint.opaque_bricks`; on the MNI scan 7 % of
-the bricks, 46 MB with Dr.Jit's two copies), and :func:`~rcq.march.adjoint.compact_corner_sums` adds them per voxel
+sample's eight corner shares as one ``Expand`` packet into a compacted array of the bricks both marked and with a cell
+in a non-empty skip block (:class:`~rcq.march.adjoint.CellSlots`, :func:`~rcq.march.adjoint.block_bricks`; on the MNI
+scan 9 % of the bricks, 53 MB with Dr.Jit's two copies), the values read from the tensor in place
+(:class:`~rcq.volume.packed.TensorCells`), and :func:`~rcq.march.adjoint.compact_corner_sums` adds them per voxel
 into the tensor's gradient: the replay's kernel about half of AD's (BENCHMARKS.md "review160").
 
 **The rounding bound.** Against the replay by cells through the padded rows (``tf_by_cells`` with the packet flush,
@@ -152,26 +153,21 @@ def test_a_brick_left_unmarked_or_a_corner_misplaced_is_detected(weights, monkey
     assert np.abs(_gradient("compact", weights) - g_ad).max() > 1e-2 * ref
 
 
-def test_bricks_that_cannot_have_an_opacity_get_no_slot():
-    """:func:`rcq.march.adjoint.opaque_bricks` on hard values: a 12^3 grid of zeros (the TF's opacity 0 there) with
-    one voxel at the TF's first point of nonzero opacity beyond (0.45) has slots exactly for the bricks of the cells
-    with that voxel as a corner: along each axis the cells x0 = i - 1 and i (c = i, i + 1; with the grid's shift by 3,
-    places i + 3 and i + 4): for i = 4 bricks 1 and 2 along every axis (2^3 bricks), for i = 0 brick 0 and 1 (c = 0 is
-    the cell x0 = -1, the clamped border: it reads voxel 0 too). A voxel at 0.3 (the TF's opacity 0 there, rising
-    after it) counts as opaque only through the float32 widening: 0.3 + 5e-7 * 0.3 lies past the point."""
-    from rcq.optics.transfer import LinearTF
+def test_bricks_of_empty_blocks_get_no_slot():
+    """:func:`rcq.march.adjoint.block_bricks` on a 16^3 grid (2^3 skip blocks of 8 voxels, bricks of 4^3 cells shifted
+    by 3 places: 6 a side): the cells of block 0 along an axis are x0 = -1 (the clamped border) to 7, c = x0 + 1 in
+    [0, 8], places c + 3 in [3, 11]: bricks 0 to 2; block 1's x0 = 8 to 16 (16 = N: the border clamped), places 12 to
+    20: bricks 3 to 5; so one non-empty block gives exactly its 3^3 bricks, none shared, and an empty grid none."""
     from rcq.volume.lookup import DataLookup
     from rcq.volume.packed import CellBricks
 
-    tf = LinearTF(np.array([[0, 0.1, 0.2, 0.9, 0], [0.3, 0.3, 0.8, 0.5, 0], [0.45, 0.5, 0.6, 0.4, 0.5],
-                            [1, 0.95, 0.9, 0.2, 0.9]]))
-    for i, v, expect in ((4, 0.45, (1, 2)), (0, 0.45, (0, 1)), (4, 0.3, (1, 2))):
-        data = np.zeros((12, 12, 12), np.float32)
-        data[i, i, i] = v
-        bricks = CellBricks(DataLookup(data), 4, origin=3)
-        used = adjoint.opaque_bricks(bricks, data, tf)
-        want = np.zeros_like(used)
-        want[np.ix_(expect, expect, expect)] = True
+    bricks = CellBricks(DataLookup(np.zeros((16, 16, 16), np.float32)), 4, origin=3)
+    assert bricks.nb == [6, 6, 6]
+    for block, (bz, by, bx) in (((0, 0, 0), (0, 0, 0)), ((0, 0, 1), (0, 0, 1)), ((1, 0, 1), (1, 0, 1))):
+        empty = np.ones((2, 2, 2), bool)
+        empty[block] = False
+        used = adjoint.block_bricks(bricks, empty, 8)
+        want = np.zeros((6, 6, 6), bool)
+        want[3 * bz:3 * bz + 3, 3 * by:3 * by + 3, 3 * bx:3 * bx + 3] = True
         assert np.array_equal(used, want), np.argwhere(used)
-    data = np.zeros((12, 12, 12), np.float32)
-    assert not adjoint.opaque_bricks(CellBricks(DataLookup(data), 4, origin=3), data, tf).any()
+    assert not adjoint.block_bricks(bricks, np.ones((2, 2, 2), bool), 8).any()

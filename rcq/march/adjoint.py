@@ -172,28 +172,29 @@ class Replay:
         flush (review139). None: row by row.
 
         ``slots`` (:class:`CellSlots`, review160): the packet flush into a compacted packed array, 8 floats per
-        place of the bricks that :attr:`CellSlots.table` gives a slot (the cells of the blocks the forward's skip
-        flags call non-empty: elsewhere every sample's share is 0, :class:`CellSlots` says why), and the shares
+        place of the bricks that :attr:`CellSlots.table` gives a slot (those the render of these rays marked, with a
+        cell in a non-empty skip block: elsewhere every share is 0, :func:`block_bricks`), and the shares
         summed per voxel straight into the scene's (Z, Y, X) tensor (:func:`compact_corner_sums`):
         :attr:`cells` is then that tensor's gradient (:attr:`cells_folded`), not the padded grid's. ``packed``,
         ``brick`` and ``samples`` are the caller's to check (:meth:`CellSlots.pays`); the slots' bricks are
         ``slots.bricks``."""
         check_cell_brick(brick)
-        n = dr.width(lookup.array)
-        self._offsets = lookup.corner_offsets()
-        self._packed = self._bricks = None
-        #: what the replay's march reads the cells from: ``lookup``, or its :class:`~rcq.volume.packed.CellBricks`
-        self.cell_lookup = lookup
         #: the compacted packed array's slots (:class:`CellSlots`), or None
         self._slots = slots
         #: whether :attr:`cells` is the (Z, Y, X) tensor's gradient (the compacted array's sums) rather than the
         #: padded grid's
         self.cells_folded = slots is not None
-        if slots is not None:
+        if slots is not None:  # (``lookup``: the slots' bricks, CellBricks or TensorCells)
             self.cells = mi.Float(0.0)  # (the sums come at unwrap)
+            self._offsets = None
             self._bricks = self.cell_lookup = slots.bricks
             self._packed = dr.zeros(mi.Float, 8 * slots.places)
             return self
+        n = dr.width(lookup.array)
+        self._offsets = lookup.corner_offsets()
+        self._packed = self._bricks = None
+        #: what the replay's march reads the cells from: ``lookup``, or its :class:`~rcq.volume.packed.CellBricks`
+        self.cell_lookup = lookup
         self.cells = dr.zeros(mi.Float, n)
         if packed is None:
             packed = packed_pays(n, samples)
@@ -546,33 +547,38 @@ class CellSlots:
         return slot * self.B3 + (place & (self.B3 - 1)), active & (slot != self.NONE)
 
 
-def opaque_bricks(bricks: CellBricks, data: np.ndarray, tf) -> np.ndarray:
-    r"""(nbz, nby, nbx) bool: the bricks of ``bricks`` (review160) whose cells' corners, ``data`` ((Z, Y, X) float32,
-    the values the bricks hold), span a value range where the TF (``tf.max_alpha_over``) has a nonzero opacity:
-    the skip flags' rule (:func:`rcq.march.skip.empty_blocks`, with its widening by float32's interpolation
-    rounding) on each brick's own cells instead of a block's voxels and one beyond. Along one axis the cells at
-    c = x0 + 1 in [qB - origin, qB - origin + B - 1] (clipped to [0, N + 1]) read the voxels x0 and x0 + 1
-    clamped into [0, N - 1]; a sample of a cell interpolates its eight corners, so where the TF's opacity is 0
-    over their range its share is 0 (the opacity's and the colour's terms both carry a factor that is exactly 0:
-    :func:`rcq.march.skip.empty_blocks`, "Gradients"), and the brick needs no slot."""
-    res, B, nb, o = bricks.res, bricks.brick, bricks.nb, bricks.origin
-    lo = hi = np.asarray(data, dtype=np.float32)
+def block_bricks(bricks: CellBricks, empty: np.ndarray, k: int) -> np.ndarray:
+    r"""(nbz, nby, nbx) bool: the bricks of ``bricks`` (review160) with a cell in a block that the skip flags ``empty``
+    ((BZ, BY, BX) bool, blocks of ``k`` voxels, :func:`rcq.march.skip.empty_blocks`) call non-empty.
+
+    A block is empty when the TF's largest opacity over the values of its voxels and one voxel beyond it on every
+    side (widened by float32's interpolation rounding) is 0, and there every sample's gradient is 0 for every
+    parameter, the data included (:func:`rcq.march.skip.empty_blocks`, "Gradients": the opacity's and the colour's
+    terms both carry a factor that is exactly 0). A cell's samples interpolate its eight corners only: along one axis
+    the cell with lower corner x0 (in [-1, N], :func:`rcq.volume.lookup.clamped_cell`) reads voxels x0 and x0 + 1
+    clamped into [0, N - 1], both within the support of block :math:`\lfloor \mathrm{clip}(x_0, 0, N - 1) / k
+    \rfloor` (x0 in [kb, kb + k - 1] reads [kb, kb + k]; x0 = -1 and N the border voxel), whatever the sample's point.
+    So a cell whose block is empty gets only zero shares, and a brick whose cells all lie in empty blocks needs no
+    slot. The cell at c = x0 + 1 sits at place c + origin (:class:`~rcq.volume.packed.CellBricks`)."""
+    res, B, nb = bricks.res, bricks.brick, bricks.nb
+    nonempty = ~np.asarray(empty, dtype=bool)  # (BZ, BY, BX)
+    maps = []
     for a in range(3):
-        ax, n = 2 - a, int(res[a])
-        c = np.arange(n + 2)  # the cells' coordinates along the axis
-        v0, v1 = np.clip(c - 1, 0, n - 1), np.clip(c, 0, n - 1)
-        lo = np.minimum(np.take(lo, v0, axis=ax), np.take(lo, v1, axis=ax))
-        hi = np.maximum(np.take(hi, v0, axis=ax), np.take(hi, v1, axis=ax))
-        starts = np.clip(np.arange(nb[a]) * B - o, 0, None)
-        starts = starts[starts < n + 2]  # (the bricks past the last cell hold none)
-        lo = np.minimum.reduceat(lo, starts, axis=ax)
-        hi = np.maximum.reduceat(hi, starts, axis=ax)
-    mn, mx = lo.astype(np.float64), hi.astype(np.float64)
-    margin = 5e-7 * np.maximum(np.abs(mx), np.abs(mn))
-    some = tf.max_alpha_over(mn - margin, mx + margin) > 0.0
-    used = np.zeros(tuple(nb[::-1]), bool)
-    used[:some.shape[0], :some.shape[1], :some.shape[2]] = some
-    return used
+        n = int(res[a])
+        q = np.arange(nb[a] * B)  # the places along the axis
+        c = q - bricks.origin  # the cell coordinate X0 - LO there (below 0: no cell)
+        block = np.clip(c - 1, 0, n - 1) // k  # the block of the cell at c
+        m = np.zeros((nb[a], nonempty.shape[2 - a]), bool)
+        m[(q // B)[c >= 0], block[c >= 0]] = True
+        maps.append(m)
+    # each brick's cells in one block (origin B - 1, B dividing k): a look-up
+    if all((m.sum(axis=1) == 1).all() for m in maps):
+        bx, by, bz = (m.argmax(axis=1) for m in maps)
+        return nonempty[bz[:, None, None], by[None, :, None], bx[None, None, :]]
+    used = nonempty.astype(np.int64)
+    for m, letters in zip(maps, ("zyx,Xx->zyX", "zyX,Yy->zYX", "zYX,Zz->ZYX"), strict=True):
+        used = np.einsum(letters, used, m.astype(np.int64))
+    return used > 0
 
 
 def compact_corner_sums(packed, slots: CellSlots):

@@ -368,3 +368,43 @@ class CellBricks:
             (vx, tx), (vy, ty), (vz, tz) = (axes[a][bits[a]] for a in range(3))
             total += dr.gather(mi.Float, packed, (tx + ty + tz) * 8 + k, vx & vy & vz)
         return total
+
+
+class TensorCells(CellBricks):
+    r"""The replay by cells' view of the scene's tensor read in place (review160): :class:`TensorLookup`'s values
+    (detached) with :class:`CellBricks`' places for the cells (its bricks' geometry, ``brick`` and ``origin``), and no
+    array of its own: no gather of the grid into bricks, no padded copy, so a grid with new data (a fit's step) costs
+    nothing here. :meth:`cell` gives ``(v, place, w)`` as :meth:`CellBricks.cell` does: v is :class:`TensorLookup`'s
+    (the padded lookup's bits, as the rows' and the bricks' values), the weights and the place those of
+    :func:`~rcq.volume.lookup.clamped_cell`'s cell, the same bits. The packed corner array is the caller's
+    (:class:`rcq.march.adjoint.CellSlots`: only the bricks that get a slot); :meth:`corner_sums` is not offered."""
+
+    def __init__(self, tensor: TensorLookup, brick: int = 4, origin: int = 0):
+        if tensor.wrap != "clamp" or tensor.filter != "trilinear":
+            raise OptionError(f"TensorCells: a tensor lookup with wrap 'clamp' and the trilinear filter, not "
+                              f"{tensor.wrap} {tensor.filter}")
+        if type(brick) is not int or brick < 1 or brick & (brick - 1) or type(origin) is not int \
+                or not 0 <= origin < brick:
+            raise OptionError(f"TensorCells: brick must be a power of two and origin in [0, brick), not {brick!r}, "
+                              f"{origin!r}")
+        self.rows = None
+        self.tensor, self.res, self.brick, self.origin = tensor, tensor.res, brick, origin
+        self.shift = brick.bit_length() - 1
+        self.padded = tuple(n + 2 * PAD for n in self.res)
+        self.extent = tuple(n + 3 for n in self.res)
+        nb = self.nb = self._bricks_per_axis(self.res, brick, origin)
+        B3 = brick**3
+        self.brick_strides = (B3, B3 * nb[0], B3 * nb[0] * nb[1])
+        self.places = self.places_of(self.res, brick, origin)
+        self.array = None
+
+    def cell(self, p):
+        at, (fx, fy, fz) = self.tensor._voxels(p, (0, 1))
+        place = mi.UInt32(0)
+        for axis in range(3):
+            _, x0 = clamped_cell(p[axis], self.res[axis])  # (the weights' own cell: the same expression)
+            place += self._term(mi.UInt32(x0 + float(PAD - self.LO)), axis)
+        return trilinear_at(at, fx, fy, fz), place, [fx, fy, fz]
+
+    def corner_sums(self, packed):
+        raise NotImplementedError("TensorCells: the compacted array's sums are rcq.march.adjoint.compact_corner_sums'")
