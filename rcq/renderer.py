@@ -38,7 +38,7 @@ import numpy as np
 from rcq import backend
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
-from rcq.march.adjoint import CellMarks, CellSlots, Replay, block_bricks
+from rcq.march.adjoint import CellMarks, CellSlots, Replay, block_bricks, opaque_bricks
 from rcq.march.adjoint_tf import (
     PreAdjoint,
     TFAdjoint,
@@ -2246,8 +2246,26 @@ class VolumeRenderer:
                 kept = self._blocks_kept = (skipper, (marks.brick, marks.origin),
                                             block_bricks(bricks, empty, skipper.k))
             used &= kept[2]
+        # from the grid's second gradient with this TF on, the bricks that can have an opacity too (a pass over the
+        # data: 0.1 to 0.4 s on the MNI scan, which a fit's steps, new data each, never pay; the same gradient bits,
+        # since a brick it drops holds only zero shares)
+        tf = plan.opts.tf
+        if self.compact_opaque and self._grid is not None and hasattr(tf, "max_alpha_over") and hasattr(tf, "points"):
+            key = (marks.brick, marks.origin, np.asarray(tf.points, np.float64).tobytes())
+            kept = getattr(self, "_opaque_kept", None)
+            if kept is None or kept[0] is not self._grid or kept[1] != key:
+                self._opaque_kept = (self._grid, key, None)
+            else:
+                if kept[2] is None:
+                    self._opaque_kept = kept = (self._grid, key, opaque_bricks(bricks, self._grid.data, tf))
+                used &= kept[2]
         slots = CellSlots(bricks, used)
         return slots if slots.pays(samples) else None
+
+    #: :meth:`_cell_slots` leaves out the bricks that cannot have an opacity (:func:`rcq.march.adjoint.opaque_bricks`)
+    #: from the same grid's second gradient on: the compacted array 9,525 instead of 12,921 bricks on the MNI scan, the
+    #: gradient 0.85 instead of 0.97 of AD's (BENCHMARKS.md, "review160"); False: the skip blocks' bricks only
+    compact_opaque = True
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
     by_cells = True

@@ -171,3 +171,51 @@ def test_bricks_of_empty_blocks_get_no_slot():
         want[3 * bz:3 * bz + 3, 3 * by:3 * by + 3, 3 * bx:3 * bx + 3] = True
         assert np.array_equal(used, want), np.argwhere(used)
     assert not adjoint.block_bricks(bricks, np.ones((2, 2, 2), bool), 8).any()
+
+
+def test_bricks_that_cannot_have_an_opacity_get_no_slot():
+    """:func:`rcq.march.adjoint.opaque_bricks` on hard values: a 12^3 grid of zeros (the TF's opacity 0 there) with one
+    voxel at the TF's first point of nonzero opacity beyond (0.45) counts exactly the bricks of the cells with that
+    voxel as a corner: along each axis the cells x0 = i - 1 and i (c = i, i + 1; with the grid's shift by 3, places
+    i + 3 and i + 4): for i = 4 bricks 1 and 2 along every axis (2^3 bricks), for i = 0 bricks 0 and 1 (c = 0 is the
+    cell x0 = -1, the clamped border: it reads voxel 0 too). A voxel at 0.3 (the TF's opacity 0 there, rising after
+    it) counts through the float32 widening: 0.3 + 5e-7 * 0.3 lies past the point. An all-zero grid: none."""
+    from rcq.optics.transfer import LinearTF
+    from rcq.volume.lookup import DataLookup
+    from rcq.volume.packed import CellBricks
+
+    tf = LinearTF(np.array([[0, 0.1, 0.2, 0.9, 0], [0.3, 0.3, 0.8, 0.5, 0], [0.45, 0.5, 0.6, 0.4, 0.5],
+                            [1, 0.95, 0.9, 0.2, 0.9]]))
+    for i, v, expect in ((4, 0.45, (1, 2)), (0, 0.45, (0, 1)), (4, 0.3, (1, 2))):
+        data = np.zeros((12, 12, 12), np.float32)
+        data[i, i, i] = v
+        bricks = CellBricks(DataLookup(data), 4, origin=3)
+        used = adjoint.opaque_bricks(bricks, data, tf)
+        want = np.zeros_like(used)
+        want[np.ix_(expect, expect, expect)] = True
+        assert np.array_equal(used, want), np.argwhere(used)
+    data = np.zeros((12, 12, 12), np.float32)
+    assert not adjoint.opaque_bricks(CellBricks(DataLookup(data), 4, origin=3), data, tf).any()
+
+
+def test_the_second_gradient_drops_transparent_bricks_and_keeps_the_bits(one_thread, weights, monkeypatch):
+    """The same grid's second gradient leaves out the bricks that cannot have an opacity (fewer slots than the first,
+    which takes the skip blocks' bricks alone): the same gradient bit for bit on one thread (a brick dropped holds
+    only zero shares; the sums per entry are added in the same order)."""
+    scene = _scene()
+    params = mi.traverse(scene)
+    dr.enable_grad(params[DATA])
+    params.update()
+    seen = []
+    real = Replay.by_cells
+    monkeypatch.setattr(Replay, "by_cells", lambda self, *a, **k: seen.append(k.get("slots")) or real(self, *a, **k))
+    out = []
+    for _ in range(2):
+        img = mi.render(scene, params, seed=1)
+        dr.backward(dr.sum(img * mi.TensorXf(weights), axis=None))
+        out.append(np.array(dr.grad(params[DATA]), np.float64).ravel())
+        dr.set_grad(params[DATA], 0.0)
+    assert len(seen) == 2 and None not in seen
+    assert seen[1].count < seen[0].count, (seen[0].count, seen[1].count)
+    assert np.abs(out[0]).max() > 1e-4
+    assert np.array_equal(out[0], out[1])

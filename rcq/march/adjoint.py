@@ -581,6 +581,37 @@ def block_bricks(bricks: CellBricks, empty: np.ndarray, k: int) -> np.ndarray:
     return used > 0
 
 
+def opaque_bricks(bricks: CellBricks, data: np.ndarray, tf) -> np.ndarray:
+    r"""(nbz, nby, nbx) bool: the bricks of ``bricks`` (review160) whose cells' corners, ``data`` ((Z, Y, X) float32,
+    the values the replay reads), span a value range where the TF (``tf.max_alpha_over``) has a nonzero opacity: the
+    skip flags' rule (:func:`rcq.march.skip.empty_blocks`, with its widening by float32's interpolation rounding) on
+    each brick's own cells instead of a block's voxels and one beyond, finer than :func:`block_bricks` (of the MNI
+    scan's 39,156 bricks with a cell in a non-empty block, 33,600). Along one axis brick q's cells, c = x0 + 1 in
+    [qB - origin, qB - origin + B - 1], read the voxels x0 and x0 + 1 clamped into [0, N - 1]: the voxels [qB - origin
+    - 1, qB - origin + B - 1], whose range bounds every sample's value there; where the TF's opacity is 0 over it
+    every share is 0 (:func:`block_bricks` says why). (A brick past the last cell reads the border voxel: it may count
+    as opaque; no sample marks it.) Per axis a gather of the clamped voxels and B + 1 strided minima and maxima."""
+    res, B, nb, o = bricks.res, bricks.brick, bricks.nb, bricks.origin
+    lo = hi = np.asarray(data, dtype=np.float32)
+    for a in range(3):
+        ax, n, m = 2 - a, int(res[a]), int(nb[a])
+        take = np.clip(np.arange(m * B + 1) - (o + 1), 0, n - 1)  # place p of the axis: voxel p - origin - 1
+        out = []
+        for arr, red in ((lo, np.minimum), (hi, np.maximum)):
+            x = np.take(arr, take, axis=ax)
+            part = [slice(None)] * 3
+            part[ax] = slice(0, m * B, B)
+            acc = x[tuple(part)].copy()
+            for j in range(1, B + 1):  # brick q: the places qB .. qB + B
+                part[ax] = slice(j, j + m * B, B)
+                red(acc, x[tuple(part)], out=acc)
+            out.append(acc)
+        lo, hi = out
+    mn, mx = lo.astype(np.float64), hi.astype(np.float64)
+    margin = 5e-7 * np.maximum(np.abs(mx), np.abs(mn))
+    return tf.max_alpha_over(mn - margin, mx + margin) > 0.0
+
+
 def compact_corner_sums(packed, slots: CellSlots):
     r"""The scene's (Z, Y, X) tensor's gradient from the compacted packed array (:class:`CellSlots`): per place
     of :attr:`CellSlots.out_bricks` (a voxel at padded coordinates X = c + LO), the sum over the corners k of the
