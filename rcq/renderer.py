@@ -2196,10 +2196,11 @@ class VolumeRenderer:
     #: packet flush into a compacted array: a slot of 8 floats per place for the bricks of cells that the
     #: forward's skip flags leave (:class:`rcq.march.adjoint.CellSlots`), one packet scatter-add per sample instead
     #: of AD's eight scalar ones, the shares summed per voxel into the tensor's gradient after the replay
-    #: (review160). Only where the array fits :data:`rcq.march.adjoint.PACKED_BUDGET` and pays
-    #: (:meth:`rcq.march.adjoint.CellSlots.pays`), with :attr:`packed_cells` None and the render's state kept for
-    #: the backward (its marks come with it); elsewhere the replay through AD (or :attr:`tf_by_cells`' rows) as
-    #: before. False: the code before
+    #: (review160). From a grid's second gradient on (the first, and so every step of a fit that sets new data, goes
+    #: through AD: the marks' read-back and the slots' pass cost a step with new data 1.29 times AD's, measured), only
+    #: where the array fits :data:`rcq.march.adjoint.PACKED_BUDGET` and pays (:meth:`rcq.march.adjoint.CellSlots.pays`),
+    #: with :attr:`packed_cells` None and the render's state kept for the backward (its marks come with it); elsewhere
+    #: the replay through AD (or :attr:`tf_by_cells`' rows) as before. False: the code before
     tf_compact_cells = True
 
     def _marked_plan(self, scene):
@@ -2217,6 +2218,9 @@ class VolumeRenderer:
                 or self.packed_cells is not None
                 or getattr(plan.classify, "with_slopes", None) is None or grid.wrap != "clamp"
                 or grid.filter != "trilinear" or set(self.gradient_inputs(scene)) != {"sigma_t.data"}):
+            return None, None
+        if getattr(self, "_compact_grid", None) is not grid:  # the grid's first gradient: through AD (see below)
+            self._compact_grid = grid
             return None, None
         brick = self.cell_brick or 4
         marks = CellMarks(grid.resolution, brick, brick - 1)
@@ -2246,25 +2250,21 @@ class VolumeRenderer:
                 kept = self._blocks_kept = (skipper, (marks.brick, marks.origin),
                                             block_bricks(bricks, empty, skipper.k))
             used &= kept[2]
-        # from the grid's second gradient with this TF on, the bricks that can have an opacity too (a pass over the
-        # data: 0.1 to 0.4 s on the MNI scan, which a fit's steps, new data each, never pay; the same gradient bits,
-        # since a brick it drops holds only zero shares)
+        # the bricks that can have an opacity too (a pass over the data, kept per grid and TF: 0.1 to 0.4 s on the MNI
+        # scan; a brick it drops holds only zero shares)
         tf = plan.opts.tf
         if self.compact_opaque and self._grid is not None and hasattr(tf, "max_alpha_over") and hasattr(tf, "points"):
             key = (marks.brick, marks.origin, np.asarray(tf.points, np.float64).tobytes())
             kept = getattr(self, "_opaque_kept", None)
             if kept is None or kept[0] is not self._grid or kept[1] != key:
-                self._opaque_kept = (self._grid, key, None)
-            else:
-                if kept[2] is None:
-                    self._opaque_kept = kept = (self._grid, key, opaque_bricks(bricks, self._grid.data, tf))
-                used &= kept[2]
+                kept = self._opaque_kept = (self._grid, key, opaque_bricks(bricks, self._grid.data, tf))
+            used &= kept[2]
         slots = CellSlots(bricks, used)
         return slots if slots.pays(samples) else None
 
-    #: :meth:`_cell_slots` leaves out the bricks that cannot have an opacity (:func:`rcq.march.adjoint.opaque_bricks`)
-    #: from the same grid's second gradient on: the compacted array 9,525 instead of 12,921 bricks on the MNI scan, the
-    #: gradient 0.85 instead of 0.97 of AD's (BENCHMARKS.md, "review160"); False: the skip blocks' bricks only
+    #: :meth:`_cell_slots` leaves out the bricks that cannot have an opacity (:func:`rcq.march.adjoint.opaque_bricks`):
+    #: the compacted array 9,525 instead of 12,921 bricks on the MNI scan, the gradient 0.85 instead of 0.97 of AD's
+    #: (BENCHMARKS.md, "review160"); False: the skip blocks' bricks only
     compact_opaque = True
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD

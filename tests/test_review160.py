@@ -66,7 +66,8 @@ def _scene(n: int = 16, res: int = 32, seed: int = 4):
 def _gradient(mode: str, weights, magnitude=None, seen=None, monkeypatch=None):
     """d/d data of sum(weights * image) through mi.render and dr.backward: ``compact`` (the default now), ``rows``
     (the packet flush into the padded rows' array, review150), ``ad`` (the replay through AD, the code before).
-    ``seen``: a list that receives the slots the replay by cells was given."""
+    ``seen``: a list that receives the slots the replay by cells was given. Compact: the scene's second gradient
+    (its first goes through AD)."""
     scene = _scene()
     R = scene.integrator().renderer
     if mode != "compact":  # (compact: the renderer's default)
@@ -82,8 +83,10 @@ def _gradient(mode: str, weights, magnitude=None, seen=None, monkeypatch=None):
         params = mi.traverse(scene)
         dr.enable_grad(params[DATA])
         params.update()
-        img = mi.render(scene, params, seed=1)
-        dr.backward(dr.sum(img * mi.TensorXf(weights), axis=None))
+        for _ in range(2 if mode == "compact" else 1):  # (compact: from the grid's second gradient on)
+            dr.set_grad(params[DATA], 0.0)
+            img = mi.render(scene, params, seed=1)
+            dr.backward(dr.sum(img * mi.TensorXf(weights), axis=None))
         return np.array(dr.grad(params[DATA]), np.float64).ravel()
     finally:
         Replay.term_magnitude = None
@@ -101,8 +104,8 @@ def test_the_compact_flush_is_the_rows_flush_within_its_rounding_bound(one_threa
     corner of the grid gets none)."""
     seen = []
     g_new = _gradient("compact", weights, seen=seen, monkeypatch=monkeypatch)
-    assert seen and seen[0] is not None, "the replay did not take the compacted array"
-    slots = seen[0]
+    assert seen and seen[-1] is not None, "the replay did not take the compacted array"
+    slots = seen[-1]
     assert 0 < slots.count < dr.width(slots.table)
     g_rows = _gradient("rows", weights)
     A = _gradient("compact", weights, "abs")
@@ -125,7 +128,7 @@ def test_the_compact_flush_equals_the_replay_through_ad(weights, monkeypatch):
     g_ad = _gradient("ad", weights)
     seen = []
     g_new = _gradient("compact", weights, seen=seen, monkeypatch=monkeypatch)
-    assert seen and seen[0] is not None, "the replay did not take the compacted array"
+    assert seen and seen[-1] is not None, "the replay did not take the compacted array"
     ref = np.abs(g_ad).max()
     assert ref > 1e-4
     assert np.abs(g_new - g_ad).max() <= 1e-6 * ref, np.abs(g_new - g_ad).max() / ref
@@ -198,24 +201,36 @@ def test_bricks_that_cannot_have_an_opacity_get_no_slot():
     assert not adjoint.opaque_bricks(CellBricks(DataLookup(data), 4, origin=3), data, tf).any()
 
 
-def test_the_second_gradient_drops_transparent_bricks_and_keeps_the_bits(one_thread, weights, monkeypatch):
-    """The same grid's second gradient leaves out the bricks that cannot have an opacity (fewer slots than the first,
-    which takes the skip blocks' bricks alone): the same gradient bit for bit on one thread (a brick dropped holds
-    only zero shares; the sums per entry are added in the same order)."""
+def test_a_grids_first_gradient_goes_through_ad_and_its_second_is_compact(weights, monkeypatch):
+    """A user's repeated gradients of one grid (as the benchmarks time them): the first goes through AD (no marks, no
+    slots: a fit that sets new data every step pays nothing for the compact array), the second takes the compacted
+    array with the bricks that cannot have an opacity left out (fewer slots than with the skip blocks' bricks alone,
+    ``compact_opaque`` off, the third), all within the suite's bound of the first (1e-6 of the largest entry); new
+    data: AD again, then compact."""
     scene = _scene()
+    R = scene.integrator().renderer
     params = mi.traverse(scene)
     dr.enable_grad(params[DATA])
     params.update()
     seen = []
     real = Replay.by_cells
     monkeypatch.setattr(Replay, "by_cells", lambda self, *a, **k: seen.append(k.get("slots")) or real(self, *a, **k))
-    out = []
-    for _ in range(2):
+    out, counts = [], []
+    for step in range(5):
+        R.compact_opaque = step != 2
+        if step == 3:  # new data, as a fit's step sets it
+            params[DATA] = mi.TensorXf(np.array(params[DATA]) * np.float32(1.001))
+            dr.enable_grad(params[DATA])
+            params.update()
+        seen.clear()
         img = mi.render(scene, params, seed=1)
         dr.backward(dr.sum(img * mi.TensorXf(weights), axis=None))
         out.append(np.array(dr.grad(params[DATA]), np.float64).ravel())
         dr.set_grad(params[DATA], 0.0)
-    assert len(seen) == 2 and None not in seen
-    assert seen[1].count < seen[0].count, (seen[0].count, seen[1].count)
-    assert np.abs(out[0]).max() > 1e-4
-    assert np.array_equal(out[0], out[1])
+        compact = bool(seen and seen[-1] is not None)
+        assert compact == (step not in (0, 3)), (step, seen)
+        counts.append(seen[-1].count if compact else None)
+    assert 0 < counts[1] < counts[2] and counts[4] == counts[1]
+    for a, b in ((0, 1), (0, 2), (3, 4)):
+        ref = np.abs(out[a]).max()
+        assert ref > 1e-4 and np.abs(out[b] - out[a]).max() <= 1e-6 * ref
