@@ -2214,13 +2214,13 @@ class VolumeRenderer:
                 return None, None
         plan = self.plan(scene)
         grid = plan.grid
+        if getattr(self, "_compact_grid", None) is not grid:  # the grid's first gradient: through AD (see below)
+            self._compact_grid = grid
+            return None, None
         if (plan.opts.tf is None or plan.opts.order != "post" or plan.opts.needs_gradient or not self.by_cells
                 or self.packed_cells is not None
                 or getattr(plan.classify, "with_slopes", None) is None or grid.wrap != "clamp"
                 or grid.filter != "trilinear" or set(self.gradient_inputs(scene)) != {"sigma_t.data"}):
-            return None, None
-        if getattr(self, "_compact_grid", None) is not grid:  # the grid's first gradient: through AD (see below)
-            self._compact_grid = grid
             return None, None
         brick = self.cell_brick or 4
         marks = CellMarks(grid.resolution, brick, brick - 1)
