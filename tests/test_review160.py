@@ -4,13 +4,15 @@ A user differentiates a TF-mode image (post-classified by a linear TF, unshaded)
 (``mi.render(scene, params)`` then ``dr.backward``; ``benchmarks/grad_cost_scan.py``'s "mni post none: grid data",
 the MNI scan at 256^2). Before, the replay went through Dr.Jit's AD: eight scalar scatter-adds a sample into the
 tensor's 35 MB gradient (``ReduceMode.Local``: a loop over each packet's lanes per scatter, plus an atomic), the
-gradient 3.63 to 3.96 forward renders idle (session 20). Now (``VolumeRenderer.tf_compact_cells``, on) the gradient's
-render marks the 4^3-cell bricks its samples lie in (:class:`rcq.march.adjoint.CellMarks`), the replay writes each
-sample's eight corner shares as one ``Expand`` packet into a compacted array of the bricks both marked and with a cell
-in a non-empty skip block (:class:`~rcq.march.adjoint.CellSlots`, :func:`~rcq.march.adjoint.block_bricks`; on the MNI
-scan 9 % of the bricks, 53 MB with Dr.Jit's two copies), the values read from the tensor in place
-(:class:`~rcq.volume.packed.TensorCells`), and :func:`~rcq.march.adjoint.compact_corner_sums` adds them per voxel
-into the tensor's gradient: the replay's kernel about half of AD's (BENCHMARKS.md "review160").
+gradient 3.63 to 3.96 forward renders idle (session 20). Now (``VolumeRenderer.tf_compact_cells``, on), from a grid's
+second gradient on (the first, as every step of a fit that sets new data, keeps AD), the gradient's render marks the
+4^3-cell bricks its samples lie in (:class:`rcq.march.adjoint.CellMarks`), the replay writes each sample's eight corner
+shares as one ``Expand`` packet into a compacted array of the bricks marked, with a cell in a non-empty skip block
+and able to have an opacity (:class:`~rcq.march.adjoint.CellSlots`, :func:`~rcq.march.adjoint.block_bricks`,
+:func:`~rcq.march.adjoint.opaque_bricks`; on the MNI scan 6 % of the bricks, 39 MB with Dr.Jit's two copies), the
+values read from the tensor in place (:class:`~rcq.volume.packed.TensorCells`), and
+:func:`~rcq.march.adjoint.compact_corner_sums` adds them per voxel into the tensor's gradient: the replay's kernel
+about half of AD's, the gradient 0.85 to 0.93 of it (BENCHMARKS.md "review160").
 
 **The rounding bound.** Against the replay by cells through the padded rows (``tf_by_cells`` with the packet flush,
 review150's code: the same sample terms :math:`t = (dL/dv)\,w_k`, each formed by the same arithmetic), only the order
