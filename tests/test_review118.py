@@ -71,6 +71,9 @@ def _weights(seed=3):
 
 def _reverse(scene, tensor: bool, monkeypatch):
     monkeypatch.setattr(VolumeRenderer, "tensor_lookup", tensor)
+    # the replay through AD, whose gathers read the tensor in place or the padded copy (review160's compact flush,
+    # which would take this scene's second gradient, reads neither through AD)
+    monkeypatch.setattr(VolumeRenderer, "tf_compact_cells", False)
     params = mi.traverse(scene)
     dr.enable_grad(params[DATA])
     params.update()

@@ -164,12 +164,17 @@ def test_the_weight_one_ulp_around_the_switch(depth):
         assert abs(w - ref) <= 4e-6 * ref, (depth, x, w, ref)
 
 
-def test_two_threads_share_one_integrator(one_thread):
+def test_two_threads_share_one_integrator(one_thread, monkeypatch):
     """Two threads, each ``mi.render(scene_i, params_i, integrator=shared, seed=5)`` and ``dr.backward`` three
     times, on two scenes of other data with one raycast integrator (its render and derivatives take one lock:
     the kept states are each op's own): every gradient equals render_backward at seed 5 on its own scene bit
-    for bit, and the shared integrator keeps nothing afterwards (``_finals`` None)."""
+    for bit, and the shared integrator keeps nothing afterwards (``_finals`` None). (The replay through AD both
+    ways: review160's compact flush, which a grid's second gradient takes, is another sum's rounding.)"""
     import threading
+
+    from rcq.renderer import VolumeRenderer
+
+    monkeypatch.setattr(VolumeRenderer, "tf_compact_cells", False)
 
     shared = _scene(TF).integrator()
     scenes = [_scene(TF), _scene(TF)]
@@ -205,11 +210,16 @@ def test_two_threads_share_one_integrator(one_thread):
     assert shared._finals is None
 
 
-def test_dr_freeze_around_the_backward_gives_the_image_s_gradient(one_thread):
+def test_dr_freeze_around_the_backward_gives_the_image_s_gradient(one_thread, monkeypatch):
     """``@dr.freeze def step(img): dr.backward(dr.sum(img))``, called on three renders (seeds 5, 6, 7): each
     gradient is render_backward's at its image's seed bit for bit, from its own kept state (2 marches a
     render): Dr.Jit runs the render op's backward outside a recording here, so no frozen replay reuses a
-    kept state of another image. (mi.render itself inside dr.freeze stays refused: raycast's RcqError.)"""
+    kept state of another image. (mi.render itself inside dr.freeze stays refused: raycast's RcqError. The replay
+    through AD both ways: review160's compact flush, which a grid's second gradient takes, is another sum's
+    rounding.)"""
+    from rcq.renderer import VolumeRenderer
+
+    monkeypatch.setattr(VolumeRenderer, "tf_compact_cells", False)
     scene = _scene(TF)
     n = _counted(scene)
     params = _params(scene, ["data"])
