@@ -38,7 +38,7 @@ import numpy as np
 from rcq import backend
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
-from rcq.march.adjoint import Replay
+from rcq.march.adjoint import CellMarks, CellSlots, Replay, block_bricks, opaque_bricks
 from rcq.march.adjoint_tf import (
     PreAdjoint,
     TFAdjoint,
@@ -100,7 +100,7 @@ from rcq.volume.grid import (
     warn_undrawn_shapes,
 )
 from rcq.volume.lookup import PAD, DataLookup, fold_padding
-from rcq.volume.packed import TensorLookup
+from rcq.volume.packed import CellBricks, TensorCells, TensorLookup
 from rcq.volume.preintegrate import make_table, table_range
 
 
@@ -2044,6 +2044,9 @@ class VolumeRenderer:
                                   or (set(inputs) & set(TF_ARRAYS) and not final.get("tf_plan")
                                       and self._tf_final_plan(scene, inputs))):
             final = None  # a state of other bits than this primal's: marched again
+        # the bricks the render's samples lay in (review160: the replay's compacted packet flush), where its state is
+        # this primal's
+        marks = None if final is None else final.get("cell_marks")
         # a state (or the pieces alone) the forward render of these very rays kept: that render checked the camera
         kept_state = pieces is not None or final is not None
         if plan is None:
@@ -2127,8 +2130,16 @@ class VolumeRenderer:
                 attached = plan.grid.lookup
                 # TF mode by cells: post-classified by a linear TF of the value alone (its slopes: the explicit
                 # derivative; a gradient stencil, Phong's, stays with AD)
-                tf_cells = (self.tf_by_cells and colour and plan.opts.order == "post" and not plan.opts.needs_gradient
+                tf_cells = (colour and plan.opts.order == "post" and not plan.opts.needs_gradient
                             and getattr(plan.classify, "with_slopes", None) is not None)
+                # ... with the packet flush into a compacted array of the cells the skip flags leave (review160)
+                slots = None
+                if tf_cells and self.tf_compact_cells and self.by_cells and self.packed_cells is None \
+                        and set(inputs) == {"sigma_t.data"} \
+                        and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
+                    slots = self._cell_slots(plan, attached, marks, rays * self.options.samples_per_voxel
+                                             * max(plan.grid.resolution))
+                tf_cells = tf_cells and (self.tf_by_cells or slots is not None)
                 rgba = None
                 if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
                     rgba = plan.classify.rgba
@@ -2160,7 +2171,10 @@ class VolumeRenderer:
                     rows = attached.detached() if type(attached) is DataLookup else self._grid.row_lookup()
                     # about f samples per voxel along the box's longest side per ray (packed_pays' estimate)
                     samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
-                    replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick)
+                    if slots is not None:
+                        replay.by_cells(slots.bricks, slots=slots)
+                    else:
+                        replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick)
                     plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=replay.cell_lookup))
                 # the replay of the forward render's own rays (its kept state: the same scene and sensor, checked
                 # by that render) reads no camera pose back (backward_checks_camera)
@@ -2202,6 +2216,15 @@ class VolumeRenderer:
                         if key in tf_inputs:
                             loss += dr.sum(dr.sum(value * grad))
                     dr.backward_from(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+            if replay.cells is not None and replay.cells_folded:  # the tensor's own gradient (review160's slots)
+                dr.eval(replay.cells)
+                with dr.resume_grad():
+                    data = inputs["sigma_t.data"].array
+                    dr.accum_grad(data, replay.cells)
+                    dr.enqueue(dr.ADMode.Backward, data)
+                    dr.traverse(dr.ADMode.Backward, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+                dr.eval()
+                return
             tensor = getattr(attached, "leaf_of", None)
             padded = replay.cells
             if padded is None and tensor is not None:
@@ -2322,6 +2345,81 @@ class VolumeRenderer:
     #: per cell, and the packet flush does not fit the MNI grid: BENCHMARKS.md, "Cheaper data gradients")
     tf_by_cells = False
 
+    #: TF mode's data gradient (post-classified, unshaded, a linear TF, the data alone asked) by cells with the
+    #: packet flush into a compacted array: a slot of 8 floats per place for the bricks of cells that the
+    #: forward's skip flags leave (:class:`rcq.march.adjoint.CellSlots`), one packet scatter-add per sample instead
+    #: of AD's eight scalar ones, the shares summed per voxel into the tensor's gradient after the replay
+    #: (review160). From a grid's second gradient on (the first, and so every step of a fit that sets new data, goes
+    #: through AD: the marks' read-back and the slots' pass cost a step with new data 1.29 times AD's, measured), only
+    #: where the array fits :data:`rcq.march.adjoint.PACKED_BUDGET` and pays (:meth:`rcq.march.adjoint.CellSlots.pays`),
+    #: with :attr:`packed_cells` None and the render's state kept for the backward (its marks come with it); elsewhere
+    #: the replay through AD (or :attr:`tf_by_cells`' rows) as before. False: the code before
+    tf_compact_cells = True
+
+    def _marked_plan(self, scene):
+        """``(plan, marks)``: the forward's plan marking the bricks its samples lie in (:class:`CellMarks`) where the
+        gradient that follows takes the compacted packet flush (:attr:`tf_compact_cells`: the data alone asked, TF
+        mode post-classified by a linear TF, unshaded, clamped and trilinear), else ``(None, None)``."""
+        if self.options.tf is None:  # (physical mode: no plan looked up)
+            return None, None
+        with dr.resume_grad():  # (mi.render suspends gradients while integrators run)
+            if any(dr.grad_enabled(v) for v in self.gradient_arrays.values()):  # (the TF's, Phong's)
+                return None, None
+        plan = self.plan(scene)
+        grid = plan.grid
+        if getattr(self, "_compact_grid", None) is not grid:  # the grid's first gradient: through AD (see below)
+            self._compact_grid = grid
+            return None, None
+        if (plan.opts.tf is None or plan.opts.order != "post" or plan.opts.needs_gradient or not self.by_cells
+                or self.packed_cells is not None
+                or getattr(plan.classify, "with_slopes", None) is None or grid.wrap != "clamp"
+                or grid.filter != "trilinear" or set(self.gradient_inputs(scene)) != {"sigma_t.data"}):
+            return None, None
+        brick = self.cell_brick or 4
+        marks = CellMarks(grid.resolution, brick, brick - 1)
+        return dataclasses.replace(plan, marks=marks), marks
+
+    def _cell_slots(self, plan, attached, marks, samples: float):
+        """The replay's :class:`~rcq.march.adjoint.CellSlots`: the bricks the render's ``marks`` name with a cell in a
+        block the gradient plan's skip flags call non-empty (:func:`~rcq.march.adjoint.block_bricks`, kept with the
+        flags), the cells read from the scene's tensor in place (:class:`~rcq.volume.packed.TensorCells`: nothing
+        gathered, a grid with new data costs nothing) or from the plan's padded copy (its bricks gathered); None
+        where there are no marks or the array does not fit or pay."""
+        if marks is None:
+            return None
+        if type(attached) is TensorLookup and attached.wrap == "clamp" and tuple(attached.res) == marks.res:
+            bricks = TensorCells(TensorLookup.of(dr.detach(attached.array), attached.res, attached.wrap), marks.brick,
+                                 marks.origin)
+        elif type(attached) is DataLookup and attached.format == "float32" and tuple(attached.res) == marks.res:
+            bricks = CellBricks(attached.detached(), marks.brick, origin=marks.origin)
+        else:
+            return None
+        used = np.array(marks.flags).reshape(tuple(bricks.nb[::-1])) != 0  # (a read-back: the render's kernel first)
+        skipper = plan.skipper
+        if skipper is not None and skipper.skips:
+            kept = getattr(self, "_blocks_kept", None)
+            if kept is None or kept[0] is not skipper or kept[1] != (marks.brick, marks.origin):
+                empty = np.array(skipper.flags, dtype=np.float32).reshape(tuple(skipper.nb[::-1])) > 0.0
+                kept = self._blocks_kept = (skipper, (marks.brick, marks.origin),
+                                            block_bricks(bricks, empty, skipper.k))
+            used &= kept[2]
+        # the bricks that can have an opacity too (a pass over the data, kept per grid and TF: 0.1 to 0.4 s on the MNI
+        # scan; a brick it drops holds only zero shares)
+        tf = plan.opts.tf
+        if self.compact_opaque and self._grid is not None and hasattr(tf, "max_alpha_over") and hasattr(tf, "points"):
+            key = (marks.brick, marks.origin, np.asarray(tf.points, np.float64).tobytes())
+            kept = getattr(self, "_opaque_kept", None)
+            if kept is None or kept[0] is not self._grid or kept[1] != key:
+                kept = self._opaque_kept = (self._grid, key, opaque_bricks(bricks, self._grid.data, tf))
+            used &= kept[2]
+        slots = CellSlots(bricks, used)
+        return slots if slots.pays(samples) else None
+
+    #: :meth:`_cell_slots` leaves out the bricks that cannot have an opacity (:func:`rcq.march.adjoint.opaque_bricks`):
+    #: the compacted array 9,525 instead of 12,921 bricks on the MNI scan, the gradient 0.85 instead of 0.97 of AD's
+    #: (BENCHMARKS.md, "review160"); False: the skip blocks' bricks only
+    compact_opaque = True
+
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
     by_cells = True
     #: the replay by cells' flush: True one packet of eight into a cell-major array, False eight scalar
@@ -2364,12 +2462,19 @@ class VolumeRenderer:
                 plan = (self._final_pre_plan(scene, inputs) if self.options.order == "pre"
                         else self.gradient_plan(scene, inputs, padded_leaf=self.explicit_fold))
                 final["tf_plan"] = True  # (backward takes a TF gradient's state only from it)
+        marks = None
+        if final is not None and state and plan is None and self.tf_compact_cells:
+            plan, marks = self._marked_plan(scene)
+            if marks is not None:
+                final["cell_marks"] = marks
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
                                         keep=keep)
         if final is not None and state:
             acc = keep["acc"]
             final.update(C=getattr(acc, "C", None), C_err=getattr(acc, "C_err", None), T=T)
             dr.schedule([final[k] for k in ("C", "C_err", "T") if final[k] is not None])
+            if marks is not None:
+                dr.schedule(marks.flags)
         if final is not None:
             if self.keep_intervals and keep.get("intervals") is not None:
                 # the rays' pieces inside the medium's shape (8 bytes a piece and ray), outputs of the same
