@@ -149,11 +149,12 @@ ALBEDO_KEYS = ("albedo.data", "albedo.value.value")
 
 #: what to change where a gradient is asked of a scene with several volumes (review143: it says what is supported)
 _SEVERAL_VOLUMES_HINT = (
-    "raycast differentiates a scene of one volume (one medium in one shape): its sigma_t.data, the albedo "
+    "raycast differentiates a scene of one medium (in one shape or several shapes): its sigma_t.data, the albedo "
     "(albedo.data of a gridvolume, albedo.value.value of a constant; physical mode) and the integrator's TF and "
-    "Phong arrays, reverse and forward. To optimise these volumes: render one volume per scene for gradients (the "
+    "Phong arrays, reverse and forward. To optimise these volumes: render one medium per scene for gradients (the "
     "others in a scene of their own; what they shadow or scatter is then left out of its image), or put them into "
-    "one gridvolume of one medium in one shape, or differentiate with Mitsuba's prbvolpath, which takes several "
+    "one gridvolume of one medium (held by all their shapes: one medium may be the interior of several shapes), "
+    "or differentiate with Mitsuba's prbvolpath, which takes several "
     "media (mi.render(scene, params, integrator=mi.load_dict({'type': 'prbvolpath'}))); or disable the gradients "
     "to render this scene: dr.disable_grad(params[key]); params.update()")
 
@@ -1370,11 +1371,11 @@ class VolumeRenderer:
         _check_differentiable(opts, inputs)
         grids = self.grids(scene)
         grid = grids[0]
-        if len(grids) > 1 or len(grid.shapes) > 1:
+        if len(grids) > 1 or (len(grid.shapes) > 1 and not self.one_medium_as_intervals):
             asked = f" (gradients enabled on {', '.join(map(repr, sorted(inputs)))})" if inputs else ""
             held = (f"{len(grids)} volumes ({_volume_names(grids)})" if len(grids) > 1
                     else f"one medium in {len(grid.shapes)} shapes")
-            raise OptionError("gradients of a scene with several volumes (or one medium in several shapes) "
+            raise OptionError("gradients of a scene with several volumes (several media) "
                               f"are not supported{asked}; this scene has {held}: " + _SEVERAL_VOLUMES_HINT)
         if opts.for_volume(grid.shape_id) is not opts:  # volume_tf gives the one volume its own TF
             asked = [k for k in TF_ARRAYS if k in inputs]
@@ -1466,6 +1467,10 @@ class VolumeRenderer:
     #: pass marches them instead of walking the shape again (two walks: the count of pieces, then the pieces);
     #: False: walked again (the code before review87)
     keep_intervals = True
+    #: one medium in several shapes: its pieces marched as one volume's intervals by march() (:meth:`trace`), which
+    #: replays them, so that its gradients are had (review167); False: march_volumes, gradients refused (the code
+    #: before)
+    one_medium_as_intervals = True
     #: a medium in a shape that is not its grid's box: the pieces' ends in float64, each hit of a sphere, disk or
     #: triangle mesh taken again from the camera ray and the medium's box clipped in float64
     #: (:func:`rcq.march.extent.exact_hits`; review146: a sphere at 1e3 from the origin rendered 0.20 off its
@@ -1642,6 +1647,22 @@ class VolumeRenderer:
             sensor_medium = sensor.get_medium() if sensor is not None else None
         if not camera_checked:
             self._warn_camera_outside(scene, sensor_medium)
+        if len(plans) == 1 and len(plan.grid.shapes) > 1 and self.one_medium_as_intervals:
+            # one medium in several shapes: its pieces (volpath's rule, rcq.march.extent) are one volume's
+            # intervals, marched by march() as a medium in one shape's are (the same segments composited in ray
+            # order onto one state, as march_volumes does), so that its replay (reverse mode) walks them again;
+            # ``intervals`` given (kept by the render of these rays): marched without walking again (review167)
+            if intervals is None:
+                m = plan.grid.medium
+                start = 0 if sensor_medium is not None and sensor_medium.ptr == m.ptr else -1
+                pieces = media_pieces(scene, [m], ray.o, ray.d, ray.maxt, active, start, shapes=[plan.grid.shapes],
+                                      exact=self.exact_pieces, grids=[plan.grid])
+                intervals = [(t0, dr.select(which == 0, t1, t0)) for t0, t1, which in pieces]
+            if keep is not None:
+                keep["intervals"] = intervals
+            C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
+                                intervals=intervals, replay=replay, keep=keep)
+            return C, T, L_env, steps
         if len(plans) > 1 or len(plan.grid.shapes) > 1:
             # several volumes, or one medium in several shapes: pieces by volpath's rule (rcq.march.extent)
             media = [p.grid.medium for p in plans]

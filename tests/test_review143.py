@@ -261,9 +261,9 @@ def test_several_volumes_say_what_is_supported_and_what_to_do(key):
     has not). Before: "gradients of a scene with several volumes are not supported (...): render one volume per
     scene for gradients (the others in a scene of their own), or disable the gradients", which said neither what
     raycast does differentiate nor what a scene of its own leaves out. Now the OptionError names the parameter and
-    both volumes, says that one volume in one shape is differentiated (its sigma_t.data, albedo.data or
-    albedo.value.value, the TF and Phong arrays), and what to do: one volume per scene (losing what the others
-    shadow or scatter), one gridvolume, or Mitsuba's prbvolpath; or disable the gradients."""
+    both volumes, says that one medium (in one shape or several, review167) is differentiated (its sigma_t.data,
+    albedo.data or albedo.value.value, the TF and Phong arrays), and what to do: one medium per scene (losing what
+    the others shadow or scatter), one gridvolume, or Mitsuba's prbvolpath; or disable the gradients."""
     scene = _two_volumes(0.6)
     params = mi.traverse(scene)
     dr.enable_grad(params[key])
@@ -275,8 +275,8 @@ def test_several_volumes_say_what_is_supported_and_what_to_do(key):
     said = str(cause)
     assert "several volumes" in said and repr(key.rsplit(".interior_medium.", 1)[1]) in said, said
     assert "'object'" in said and "'other'" in said, said
-    for what in ("one volume (one medium in one shape)", "sigma_t.data", "albedo.data", "albedo.value.value",
-                 "one volume per scene", "left out of its image", "one gridvolume", "prbvolpath",
+    for what in ("one medium (in one shape or several shapes)", "sigma_t.data", "albedo.data", "albedo.value.value",
+                 "one medium per scene", "left out of its image", "one gridvolume", "prbvolpath",
                  "dr.disable_grad"):
         assert what in said, (what, said)
 

@@ -187,10 +187,11 @@ def _two_volumes(integrator, shared=False):
     return _scene(integrator, {"s0": _camera(res=16, as_dict=True), "sky": SKY}, **shapes)
 
 
-@pytest.mark.parametrize("case", ["data", "tf", "shared", "one volume, fixed point"])
+@pytest.mark.parametrize("case", ["data", "tf", "one volume, fixed point"])
 def test_a_gradient_the_scene_cannot_have_is_refused_at_the_forward_render(case):
     """A user enables a gradient in a scene with two volumes (on one's ``sigma_t.data``, or on the TF's
-    opacities), or in a scene whose one medium two shapes hold, or on a setting without a derivative
+    opacities), or on a setting without a derivative (a scene whose one medium two shapes hold was refused too
+    until review167, which differentiates it: tests/test_review167.py)
     (``accumulation_bits=12``), and runs ``img = mi.render(scene, params=params); dr.backward(loss(img))``.
     Before: the forward render ran in full (0.34 s for 64^2 x 4 spp) and the OptionError came only at
     dr.backward. Now: mi.render raises it at once, saying what to change; with the gradient disabled the same
@@ -213,7 +214,7 @@ def test_a_gradient_the_scene_cannot_have_is_refused_at_the_forward_render(case)
     cause = _cause(info.value)
     assert isinstance(cause, OptionError) and said in str(cause), cause
     if said == "several volumes":
-        assert "dr.disable_grad" in str(cause) and "one volume per scene" in str(cause), cause
+        assert "dr.disable_grad" in str(cause) and "one medium per scene" in str(cause), cause
     dr.disable_grad(params[key])
     params.update()
     img = np.array(mi.render(scene, params=params, spp=1))

@@ -353,12 +353,13 @@ def _media_frames(exit: MediaExit, ray):
         M = mi.Transform4f(g.to_local.astype(np.float32).tolist())
         t_in, t_out = medium_box(g.medium, g.shapes, ray, exit.exact, g)
         a, b = _shadow_frame(g, M, ray, exit.exact)
-        frames.append((g.lookup, a, b, t_in, t_out, dr.opaque(mi.Float, g.scale), dr.opaque(mi.Float, step)))
+        scale = dr.opaque(mi.Float, g.scale) if g.scale_ad is None else g.scale_ad  # (a gradient's: review167)
+        frames.append((g.lookup, a, b, t_in, t_out, scale, dr.opaque(mi.Float, step)))
     return frames
 
 
 @dr.syntax
-def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO):
+def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, weight=None, tangent=None):
     r"""The shadow transmittance from samples x of ``exit.grids[exit.index]`` along unit w up to
     t_max through every volume of the scene, as volpath's shadow rays see them.
 
@@ -373,10 +374,12 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO):
     optical depths add, so for volumes whose insides do not overlap
     :math:`T = \prod_v T_v`, each over its own inside. Nested or overlapping
     shapes need no rule of their own: the medium is the interior of the
-    surface crossed last, as in volpath. No reverse mode (several volumes
-    refuse gradients). ``exit.exact``: the hits taken again in float64 and the next ray spawned off them as the
-    camera rays' walk does (:func:`rcq.march.extent._exact`; review152: Mitsuba's spawn offset, 0.089 at 1e3,
-    moved a shadow ray's re-entry into a second ball of the medium and left its transmittance 0.42 off)."""
+    surface crossed last, as in volpath. ``weight`` (reverse mode), ``tangent`` (forward mode): as for
+    :func:`shadow_transmittance`, of the pieces in ``exit.grids[exit.index]`` (the gradient plan's grid,
+    :func:`make_shadow`; the other media's pieces hold no derivative). ``exit.exact``: the hits taken again in
+    float64 and the next ray spawned off them as the camera rays' walk does (:func:`rcq.march.extent._exact`;
+    review152: Mitsuba's spawn offset, 0.089 at 1e3, moved a shadow ray's re-entry into a second ball of the medium
+    and left its transmittance 0.42 off)."""
     width = dr.width(x)
     ray = mi.Ray3f(mi.Point3f(x), mi.Vector3f(w))
     frames = _media_frames(exit, ray)
@@ -385,12 +388,13 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO):
     Ft = mi.Float if refiners is None else dr.float64_array_t(mi.Float)
     o64, d64 = _rays64(ray.o, ray.d, refiners)
     t_max = Ft(t_max)
-    tau = mi.Float(0.0)
+    tau = _no_depth(tangent)
     t_acc = mi.Float(0.0)
     begin = Ft(0.0)  # where the current medium's piece began
     last = Ft(-dr.inf)  # the last hit's t
     off = mi.Bool(False)  # whether the ray was spawned off the last hit's float64 point (skipped_exit)
     current = dr.full(mi.Int32, exit.index, width)
+    index = exit.index  # (the loop reads no dataclass: Dr.Jit would rebuild it)
     live = dr.full(mi.Bool, True, width) & (t_max > 0.0)
     while dr.hint(live, label="rcq_media_shadow_walk"):
         si = scene.ray_intersect(ray, live)
@@ -403,8 +407,13 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO):
         for v, (lookup, a, b, box_in, box_out, sigma_scale, dt) in enumerate(frames):
             p0 = dr.maximum(begin, Ft(dr.maximum(box_in, 0.0)))
             p1 = dr.minimum(t_end, Ft(box_out))
-            tau += _piece_depth(lookup, a, b, mi.Float(p0), mi.Float(p1), dt, sigma_scale,
-                                ends & (current == v) & (p1 > p0))
+            own = v == index
+            depth = _piece_depth(lookup, a, b, mi.Float(p0), mi.Float(p1), dt, sigma_scale,
+                                 ends & (current == v) & (p1 > p0), weight if own else None,
+                                 tangent if own else None)
+            if tangent is not None and not own:
+                depth = (depth, mi.Float(0.0))
+            tau = _add_depth(tau, depth)
         begin = dr.select(nxt != current, t_exact, begin)
         current = nxt
         live &= valid & (t_exact < t_max)
@@ -412,21 +421,39 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO):
         last = dr.select(live, t_exact, last)
         off = dr.select(live, moved, off)
         ray = dr.select(live, spawned, ray)
-    return dr.exp(-tau)
+    return _transmittance(tau)
 
 
 def make_shadow(grid: Grid, dt, exit: ShapeExit | MediaExit | None = None, exact: bool = True):
     """T(x, w, t_max, weight=None): the shadow march for the grid's box (``exit`` None), through the
     medium's shape (:class:`ShapeExit`; ``weight``: reverse mode, see :func:`shadow_transmittance`) or
-    through every volume of the scene (:class:`MediaExit`: ``dt`` is then ``exit.steps[exit.index]``;
-    forward only). ``exact``: the grid's box march's unit-cube frame in float64 (:func:`shadow_transmittance`;
-    a shape's or the media's walk takes its own ``exit.exact``)."""
+    through every volume of the scene (:class:`MediaExit`: ``dt`` is then ``exit.steps[exit.index]``; its
+    reverse and forward mode those of ``grid``'s pieces, ``grid`` standing for ``exit.grids[exit.index]``: the
+    gradient plan's, review167). ``exact``: the grid's box march's unit-cube frame in float64
+    (:func:`shadow_transmittance`; a shape's or the media's walk takes its own ``exit.exact``)."""
     refiners = None if exit is None else _refiners(exit)
     if isinstance(exit, MediaExit):
+        def own(g):  # the exit with ``g`` for the sample's own medium
+            return dataclasses.replace(exit, grids=tuple(g if i == exit.index else h
+                                                         for i, h in enumerate(exit.grids)))
+        tangent = grid.shadow_tangent
+        if tangent is not None:  # forward mode: the walk detached, the derivative written out (review143)
+            detached = own(dataclasses.replace(grid, lookup=tangent.lookup, scale_ad=tangent.scale,
+                                               shadow_tangent=None))
+
+            def media_forward(x, w, t_max, weight=None):
+                if weight is not None:
+                    raise NotImplementedError("reverse mode of a forward-mode plan's shadow march")
+                if tangent.carrier is None:
+                    return media_shadow_transmittance(detached, x, w, t_max, refiners)
+                T, d_T = media_shadow_transmittance(detached, x, w, t_max, refiners, tangent=tangent)
+                return T + tangent.carrier * d_T
+            return media_forward
+        attached = own(grid)
+
         def media_shadow(x, w, t_max, weight=None):
-            if weight is not None:
-                raise NotImplementedError("reverse mode through several volumes' shadow rays (gradients of "
-                                          "several volumes are refused by the renderer)")
+            if weight is not None:  # reverse mode: the gradient plan's grid (its lookup, scale) attached
+                return media_shadow_transmittance(attached, x, w, t_max, refiners, weight=weight)
             return media_shadow_transmittance(exit, x, w, t_max, refiners)
         return media_shadow
     M = mi.Transform4f(grid.to_local.astype(np.float32).tolist())

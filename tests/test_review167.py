@@ -1,0 +1,331 @@
+r"""review167: gradients of one medium held by several shapes (two organs of one grid, each a shape of its own).
+
+Before, ``VolumeRenderer.gradient_options`` refused any gradient in a scene whose one medium two shapes hold
+("gradients of a scene with several volumes (or one medium in several shapes) are not supported"), while the
+forward render drew it (``rcq.march.extent.media_pieces``: the rays cut into pieces by volpath's rule). Now the
+pieces of one medium are marched as one volume's intervals by ``rcq.march.march.march`` (the march a medium in
+one shape takes, whose replay is the reverse mode: its memory does not grow with the steps), and single
+scattering's shadow rays through the scene's shapes (``rcq.march.scatter.media_shadow_transmittance``) carry the
+reverse and forward derivative of the medium's pieces. Several media (each its own grid) stay refused, the
+message saying what is supported.
+
+The twin: :func:`_twin_loss` cuts each ray into the pieces inside the two spheres by the analytic float64
+ray-sphere intersection (no kernel code), marches each piece with :func:`rcq.march.march_ref.march_ref` from
+the piece's start (the spheres lie strictly inside the grid's box, so a piece's start is inside it and
+``maxt`` ends it: the kernel's segments, cut from each piece's start, review120) and composites the pieces front to
+back (:math:`C = C_0 + T_0 C_1`, :math:`T = T_0 T_1`). Central differences of its loss (float64, step 1e-4 on a
+loss linear in the data through trilinear weights, smooth in the TF's values: a TF of two points at 0 and 1 on
+data in [0.1, 0.9] has no kink) err by far less than the tolerance 2e-4 of the largest entry (the one-volume
+bound of tests/test_gradients.py); measured 1e-7 to 5e-7.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import rcq.march.scatter as scatter_module
+from rcq.errors import OptionError
+from rcq.march.march_ref import march_ref
+
+T = mi.ScalarTransform4f
+ENV = np.array([0.5, 0.7, 1.0])
+CENTERS = [(-0.7, 0.0, 0.0), (0.7, 0.1, 0.0)]
+RADIUS = 0.5
+TF = {"tf": "linear", "tf_points": "0 0.2 0.5 0.9 0.3; 1 0.9 0.4 0.1 0.8"}
+SUN = {"type": "directional", "direction": [0.3, -0.5, -1.0], "irradiance": {"type": "rgb", "value": [1.5, 1.4, 1.2]}}
+TOL = 2e-4
+DATA = "med.sigma_t.data"
+
+
+def _data(seed=1):
+    return np.random.default_rng(seed).uniform(0.1, 0.9, (4, 5, 6)).astype(np.float32)
+
+
+def _scene(integrator, data, albedo=0.0, light=False, env=True, two_media=False, res=4):
+    """One medium (id 'med', a 4x5x6 grid over the box [-1.5, 1.5] x [-1, 1]^2) held by two spheres of radius
+    0.5 inside it; ``two_media``: each sphere its own medium (its own grid over the same box)."""
+    def medium(**extra):
+        return {"type": "heterogeneous", "albedo": albedo, "scale": 2.0, **extra,
+                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                            "to_world": T().translate([-1.5, -1, -1]).scale([3, 2, 2])}}
+    d = {"type": "scene", "integrator": {"type": "raycast", **integrator},
+         "sensor": {"type": "orthographic",
+                    "to_world": T().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]) @ T().scale([1.5, 1, 1]),
+                    "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}}}
+    if not two_media:
+        d["med"] = medium(id="med")
+    for i, c in enumerate(CENTERS):
+        d[f"s{i}"] = {"type": "sphere", "center": list(c), "radius": RADIUS, "bsdf": {"type": "null"},
+                      "interior": medium() if two_media else {"type": "ref", "id": "med"}}
+    if env:
+        d["env"] = {"type": "constant", "radiance": {"type": "rgb", "value": ENV.tolist()}}
+    if light:
+        d["sun"] = SUN
+    return mi.load_dict(d)
+
+
+def _rays(seed=2, n=40):
+    """Rays from z = 3 towards the plane z = 0 over both spheres (some miss both, some cross both)."""
+    rng = np.random.default_rng(seed)
+    o = np.stack([rng.uniform(-1.3, 1.3, n), rng.uniform(-0.6, 0.6, n), np.full(n, 3.0)], 1)
+    tgt = np.stack([rng.uniform(-1.3, 1.3, n), rng.uniform(-0.6, 0.6, n), np.zeros(n)], 1)
+    d = tgt - o
+    return o, d / np.linalg.norm(d, axis=1, keepdims=True), rng.uniform(-1, 1, (n, 3))
+
+
+def _sphere_interval(o, d, c, r):
+    """(hit, t_in, t_out) of the rays o + t d (unit d) with the sphere |x - c| = r, in float64."""
+    oc = o - np.asarray(c, dtype=np.float64)
+    b = np.sum(oc * d, 1)
+    disc = b * b - (np.sum(oc * oc, 1) - r * r)
+    s = np.sqrt(np.maximum(disc, 0.0))
+    return disc > 0.0, -b - s, -b + s
+
+
+def _twin_loss(scene, o, d, dL, grid, opts=None):
+    """sum dL . L of the float64 twin (see the module docstring), L = C + T L_env."""
+    opts = opts or scene.integrator().renderer.options
+    n = len(o)
+    C, Tr = np.zeros((n, 3)), np.ones(n)
+    cuts = [_sphere_interval(o, d, c, RADIUS) for c in CENTERS]
+    order = np.argsort(np.stack([c[1] for c in cuts], 1), 1)
+    for k in range(len(CENTERS)):
+        for i in range(n):
+            hit, t0, t1 = (c[i] for c in cuts[order[i, k]])
+            if not hit:
+                continue
+            t0 = max(t0, 0.0)
+            Ci, Ti = march_ref(grid, opts, (o[i] + t0 * d[i])[None], d[i][None], maxt=t1 - t0)
+            if Ci is not None:
+                C[i] += Tr[i] * Ci[0]
+            Tr[i] *= Ti[0]
+    return float(np.sum(dL * (C + Tr[:, None] * ENV)))
+
+
+def _central(f, x, h=1e-4):
+    x = np.array(x, dtype=np.float64)
+    out = np.zeros_like(x)
+    for idx in np.ndindex(x.shape):
+        p, m = x.copy(), x.copy()
+        p[idx] += h
+        m[idx] -= h
+        out[idx] = (f(p) - f(m)) / (2 * h)
+    return out
+
+
+def _backward(scene, key, o, d, dL):
+    """The replay's gradient of sum dL . L in ``key`` (``VolumeRenderer.backward``, as render_backward runs it)."""
+    params = mi.traverse(scene)
+    dr.enable_grad(params[key])
+    params.update()
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    scene.integrator().renderer.backward(scene, ray, None, mi.Color3f(*dL.T.astype(np.float32)))
+    return np.array(dr.grad(params[key]), dtype=np.float64)
+
+
+@pytest.mark.parametrize("mode", ["physical", "post", "pre"])
+def test_the_data_gradient_of_one_medium_in_two_spheres_matches_the_twin(mode):
+    """A user optimises one grid that two spheres hold (two organs of one scan) and asks ``sigma_t.data``'s
+    gradient. Before: OptionError "gradients of a scene with several volumes (or one medium in several shapes)
+    are not supported". Now the reverse mode's gradient (120 voxels, 40 rays, some through both spheres) is
+    within 2e-4 of the largest central difference of the float64 twin (measured 2.3e-7 physical, 4.6e-7 post,
+    4.6e-7 pre), and the gradient is not that of one sphere alone (the rays through the second sphere move it
+    by more than 0.1 of its largest entry)."""
+    integrator = {} if mode == "physical" else {**TF, "order": mode}
+    data = _data()
+    o, d, dL = _rays()
+    scene = _scene(integrator, data)
+    with pytest.warns(UserWarning, match="scale") if mode != "physical" else _nothing():
+        g = _backward(scene, DATA, o, d, dL).reshape(data.shape)
+    grid = scene.integrator().renderer.grid(scene)
+    held = grid.data.copy()
+
+    def loss(x):
+        grid.data = x
+        try:
+            return _twin_loss(scene, o, d, dL, grid)
+        finally:
+            grid.data = held
+    fd = _central(loss, held.astype(np.float64))
+    err = np.abs(g - fd).max() / np.abs(fd).max()
+    print(f"{mode}: max|fd| {np.abs(fd).max():.4g}, error {err:.3g} of it")
+    assert np.abs(fd).max() > 0.05
+    assert err <= TOL, err
+    # the second sphere's share: the twin with the second sphere's pieces left out differs
+    global CENTERS
+    both = CENTERS
+    try:
+        CENTERS = both[:1]
+        fd_one = _central(loss, held.astype(np.float64))
+    finally:
+        CENTERS = both
+    assert np.abs(fd_one - fd).max() > 0.1 * np.abs(fd).max()
+
+
+class _nothing:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+@pytest.mark.filterwarnings("ignore:the medium's scale")
+@pytest.mark.parametrize("key", ["integrator.tf_points_color", "integrator.tf_points_alpha"])
+def test_the_tf_gradient_of_one_medium_in_two_spheres_matches_the_twin(key):
+    """The TF's colours or opacities asked in the scene whose one medium two spheres hold (post-classified,
+    the explicit TF adjoint). Before: refused as several volumes. Now within 2e-4 of the largest central
+    difference of the twin in the TF's points (measured 1.7e-7 colours, 1.0e-7 opacities)."""
+    data = _data()
+    o, d, dL = _rays()
+    scene = _scene(TF, data)
+    g = _backward(scene, key, o, d, dL)
+    R = scene.integrator().renderer
+    grid, opts = R.grid(scene), R.options
+    pts = opts.tf.points
+    x0 = pts[:, 1:4].T if key.endswith("color") else pts[:, 4]  # (3, K) as the Color3f array reads
+    kind = key.split(".", 1)[1]
+    fd = _central(lambda x: _twin_loss(scene, o, d, dL, grid, opts.with_traversed(
+        {kind: x.T if kind == "tf_points_color" else x})), x0)
+    err = np.abs(g.reshape(fd.shape) - fd).max() / np.abs(fd).max()
+    print(f"{key}: max|fd| {np.abs(fd).max():.4g}, error {err:.3g} of it")
+    assert np.abs(fd).max() > 0.01
+    assert err <= TOL, err
+
+
+def _mi_render_derivatives(make, key, seed=3):
+    """(reverse . t, forward along t, central difference of the kernel along t) of sum w . mi.render(scene):
+    reverse by dr.backward through mi.render, forward by dr.forward_to, the difference of two renders at
+    x +- 1e-3 t (float32 images: about 1e-4 relative)."""
+    rng = np.random.default_rng(seed)
+    scene = make()
+    params = mi.traverse(scene)
+    x0 = np.array(params[key])
+    t = rng.uniform(-1, 1, x0.shape).astype(np.float32)
+
+    def typed(v):
+        return mi.TensorXf(v) if key.endswith("data") else (mi.Color3f(*v) if v.ndim == 2 else mi.Float(v))
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, spp=2, seed=seed)
+    w = rng.uniform(-1, 1, np.array(img).shape).astype(np.float32)
+    dr.backward(dr.sum(img * mi.TensorXf(w), axis=None))
+    rev = float(np.sum(np.array(dr.grad(params[key]), dtype=np.float64) * t))
+    scene = make()
+    params = mi.traverse(scene)
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, spp=2, seed=seed)
+    dr.set_grad(params[key], typed(t))
+    dr.forward_to(img)
+    fwd = float(np.sum(np.array(dr.grad(img), dtype=np.float64) * w))
+
+    def loss(x):
+        s = make()
+        p = mi.traverse(s)
+        p[key] = typed(x.astype(np.float32))
+        p.update()
+        return float(np.sum(np.array(mi.render(s, p, spp=2, seed=seed), dtype=np.float64) * w))
+    h = 1e-3
+    fd = (loss(x0 + h * t) - loss(x0 - h * t)) / (2 * h)
+    return rev, fwd, fd
+
+
+@pytest.mark.filterwarnings("ignore:the medium's scale")
+@pytest.mark.parametrize("key", [DATA, "integrator.tf_points_color", "integrator.tf_points_alpha"])
+def test_mi_render_reverse_and_forward_agree_in_tf_mode(key):
+    """Through mi.render (its kept final state, the one-pass TF adjoint): dr.backward's gradient along a random
+    direction equals dr.forward_to's derivative (measured 2e-8 to 5e-7 apart, relative) and a central difference of
+    the kernel (1e-3 steps of float32 images: within 2e-3 relative, measured 7.7e-4 data, 5.7e-5 colours, 3.5e-4
+    opacities; the twin's bound above is the tight one) on the scene whose one medium two spheres hold.
+    Before: both refused."""
+    rev, fwd, fd = _mi_render_derivatives(lambda: _scene(TF, _data()), key)
+    print(key, rev, fwd, fd)
+    assert abs(fd) > 1e-3
+    assert abs(rev - fwd) <= 1e-5 * abs(fwd)
+    assert abs(rev - fd) <= 2e-3 * abs(fd)
+
+
+@pytest.mark.parametrize("key", [DATA, "med.albedo.value.value"])
+def test_single_scattering_through_both_spheres_has_its_derivative(key, monkeypatch):
+    """Physical mode with a sun: each sample's shadow ray is walked through the scene's shapes (it leaves one
+    sphere and may enter the other, ``media_shadow_transmittance``). Before: refused (and that walk had no
+    reverse mode: NotImplementedError). Now its pieces in the medium carry the derivative: dr.backward's and
+    dr.forward_to's derivative along a random direction agree (measured 1e-7 apart) and match a central
+    difference of the kernel (measured 2.9e-4 relative for the data, 1.1e-5 for the albedo; bound 2e-3). The
+    shadows' share is checked: with their adjoint left out (the walk given no weight) the data's reverse
+    derivative is off by more than 1 %."""
+    def make():
+        return _scene({}, _data(), albedo=0.6, light=True, env=False, res=8)
+    rev, fwd, fd = _mi_render_derivatives(make, key)
+    print(key, rev, fwd, fd)
+    assert abs(fd) > 1e-3
+    assert abs(rev - fwd) <= 1e-5 * abs(fwd)
+    assert abs(rev - fd) <= 2e-3 * abs(fd)
+    if key == DATA:
+        walk = scatter_module.media_shadow_transmittance
+
+        def without_adjoint(exit, x, w, t_max, refiners=None, weight=None, tangent=None):
+            return walk(exit, x, w, t_max, refiners, None, tangent)
+        monkeypatch.setattr(scatter_module, "media_shadow_transmittance", without_adjoint)
+        rev_dropped, _, _ = _mi_render_derivatives(make, key)
+        assert abs(rev_dropped - fd) > 1e-2 * abs(fd), (rev_dropped, fd)
+
+
+@pytest.mark.filterwarnings("ignore:the medium's scale")
+@pytest.mark.parametrize("integrator", [{}, TF])
+def test_the_forward_render_of_one_medium_in_two_shapes_is_the_same_image(integrator):
+    """The forward render of the scene whose one medium two spheres hold now marches the medium's pieces by
+    ``march`` (one volume's intervals) instead of ``march_volumes``: the same image bit for bit (16x16, 1 spp;
+    ``one_medium_as_intervals = False`` is the code before)."""
+    R_cls = type(_scene(integrator, _data()).integrator().renderer)
+    images = []
+    for flag in (True, False):
+        R_cls.one_medium_as_intervals = flag
+        try:
+            images.append(np.array(mi.render(_scene(integrator, _data(), res=16), spp=1, seed=1)))
+        finally:
+            R_cls.one_medium_as_intervals = True
+    assert images[0].std() > 1e-2  # the spheres are seen
+    assert np.array_equal(images[0], images[1])
+
+
+def test_the_reverse_replay_launches_the_same_kernels_at_four_times_the_steps():
+    """The replay pattern: the reverse mode of one medium in two spheres marches its primal and replays it in
+    symbolic loops, so the kernels it launches do not grow with the steps (f = 1 and f = 4: the same count)."""
+    o, d, dL = _rays()
+
+    def kernels(f):
+        scene = _scene({"samples_per_voxel": f}, _data())
+        dr.kernel_history()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+            g = _backward(scene, DATA, o, d, dL)
+            n = sum(1 for k in dr.kernel_history((dr.KernelType.JIT,)) if k.get("size", 0) > 1)
+        assert np.abs(g).max() > 0.0
+        return n
+    counts = [kernels(1.0), kernels(4.0)]
+    assert counts[0] == counts[1], counts
+
+
+def test_several_media_stay_refused_saying_what_is_supported():
+    """Two spheres, each its own medium (its own grid), a gradient on one's sigma_t.data: still refused, the
+    OptionError saying that a scene of one medium (in one shape or several shapes) is differentiated and that
+    one medium may be the interior of several shapes."""
+    scene = _scene({}, _data(), two_media=True)
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    dr.enable_grad(params[key])
+    params.update()
+    with pytest.raises(Exception) as info:
+        mi.render(scene, params, spp=1)
+    cause = info.value
+    while cause.__cause__ is not None:
+        cause = cause.__cause__
+    assert isinstance(cause, OptionError), cause
+    said = str(cause)
+    for what in ("several volumes", "one medium (in one shape or several shapes)",
+                 "one medium may be the interior of several shapes", "prbvolpath"):
+        assert what in said, (what, said)
