@@ -151,7 +151,9 @@ ALBEDO_KEYS = ("albedo.data", "albedo.value.value")
 _SEVERAL_VOLUMES_HINT = (
     "raycast differentiates a scene of one medium (in one shape or several shapes): its sigma_t.data, the albedo "
     "(albedo.data of a gridvolume, albedo.value.value of a constant; physical mode) and the integrator's TF and "
-    "Phong arrays, reverse and forward. To optimise these volumes: render one medium per scene for gradients (the "
+    "Phong arrays, reverse and forward; of several media, each medium's sigma_t.data in reverse mode (dr.backward) "
+    "where every volume is rendered by physical absorption (no single scattering) or a post-classified unshaded TF "
+    "(review167). To optimise these volumes otherwise: render one medium per scene for gradients (the "
     "others in a scene of their own; what they shadow or scatter is then left out of its image), or put them into "
     "one gridvolume of one medium (held by all their shapes: one medium may be the interior of several shapes), "
     "or differentiate with Mitsuba's prbvolpath, which takes several "
@@ -1176,22 +1178,35 @@ class VolumeRenderer:
         ``sigma_t.data`` and ``scale`` of the medium (as ``mi.traverse``
         gives them), and the integrator's differentiable traversed values
         (:attr:`gradient_arrays`, set by the plugin). Empty: no gradient.
-        With several volumes a gradient asked of any medium is refused (OptionError)."""
+        With several volumes: each medium's sigma_t.data asked, as ``sigma_t.data@i`` (i: its index in
+        :meth:`grids`; :meth:`_media_backward`, review167); any other parameter of a medium, or the integrator's
+        arrays with a medium's, refused (OptionError)."""
         grids = self.grids(scene)
         grid = grids[0]
         params = mi.traverse(grid.medium)
         out = {}
         with dr.resume_grad():  # mi.render suspends gradients while integrators run
             if len(grids) > 1:
-                for g in grids:
+                media = {}
+                for i, g in enumerate(grids):
                     p = mi.traverse(g.medium)
                     asked = [k for k in ("sigma_t.data", "sigma_t.value.value", "scale") + ALBEDO_KEYS
                              if k in p and dr.grad_enabled(p[k])]
-                    if asked:
+                    if asked == ["sigma_t.data"] and self.several_media:  # (review167: media_gradient_inputs)
+                        media[f"sigma_t.data@{i}"] = p["sigma_t.data"]
+                    elif asked:
                         raise OptionError(
                             f"gradients of a scene with several volumes ({_volume_names(grids)}) are not supported "
                             f"(the volume {g.shape_id!r} has gradients enabled on its {', '.join(map(repr, asked))}): "
                             + _SEVERAL_VOLUMES_HINT)
+                if media:
+                    arrays = [k for k, v in self.gradient_arrays.items() if dr.grad_enabled(v)]
+                    if arrays:
+                        raise OptionError(
+                            f"gradients of a scene with several volumes ({_volume_names(grids)}) take each "
+                            "medium's sigma_t.data alone, not the integrator's "
+                            f"{', '.join(map(repr, arrays))}: " + _SEVERAL_VOLUMES_HINT)
+                    return media
             for key in ("sigma_t.data", "sigma_t.value.value", "scale"):
                 if key in params and dr.grad_enabled(params[key]):
                     out[key] = params[key]
@@ -1244,6 +1259,12 @@ class VolumeRenderer:
         opts = self.gradient_options(scene, inputs)
         grids = self.grids(scene)
         grid = grids[0]
+        if len(grids) > 1:
+            raise OptionError(
+                f"a forward-mode derivative (dr.forward) of a scene with several volumes ({_volume_names(grids)}) "
+                "is not supported (gradients enabled on "
+                f"{', '.join(self._media_input_names(grids, inputs))}): take the reverse mode (dr.backward), which "
+                "differentiates each medium's sigma_t.data there, or render one medium per scene")
         with dr.resume_grad():
             lookup = grid.lookup
             if "sigma_t.data" in inputs:
@@ -1371,6 +1392,8 @@ class VolumeRenderer:
         _check_differentiable(opts, inputs)
         grids = self.grids(scene)
         grid = grids[0]
+        if len(grids) > 1 and inputs and all("@" in k for k in inputs):
+            return self._media_gradient_options(scene, inputs)
         if len(grids) > 1 or (len(grid.shapes) > 1 and not self.one_medium_as_intervals):
             asked = f" (gradients enabled on {', '.join(map(repr, sorted(inputs)))})" if inputs else ""
             held = (f"{len(grids)} volumes ({_volume_names(grids)})" if len(grids) > 1
@@ -1391,6 +1414,97 @@ class VolumeRenderer:
             raise OptionError("gradients of a homogeneous medium's sigma_t (or a constvolume's) are not "
                               "supported: use a 'gridvolume' sigma_t (one voxel is enough)")
         return opts
+
+    #: several media: reverse mode of each medium's sigma_t.data (physical absorption, TF post-classified;
+    #: :meth:`_media_backward`, review167); False: every gradient of several media refused (the code before)
+    several_media = True
+
+    @staticmethod
+    def _media_input_names(grids, inputs) -> list:
+        """The several media's asked inputs (``sigma_t.data@i``) by the names a user knows."""
+        return [f"{(grids[int(k.split('@')[1])].shape_id or grids[int(k.split('@')[1])].medium.id())!r}'s "
+                f"{k.split('@')[0]!r}" for k in inputs]
+
+    def _media_gradient_options(self, scene, inputs: dict):
+        """:meth:`gradient_options` of several media whose sigma_t.data is asked (``sigma_t.data@i``): each
+        volume's options (its TF, volume_tf) checked, the cases supported named where one is not (review167)."""
+        grids = self.grids(scene)
+        names = ", ".join(self._media_input_names(grids, inputs))
+        for key in inputs:
+            g = grids[int(key.split("@")[1])]
+            opts = self.options.for_volume(self._tf_key(g))
+            _check_differentiable(opts, {"sigma_t.data": inputs[key]})
+            _check_piecewise_constant(opts, {"sigma_t.data": inputs[key]})
+        for g in grids:
+            opts = self.options.for_volume(self._tf_key(g))
+            why = None
+            if opts.tf is None and self.scattering(scene, g) is not None:
+                why = f"the medium of {g.shape_id!r} scatters light (single scattering's shadow rays cross the media)"
+            elif opts.tf is not None and opts.order != "post":
+                why = f"the volume {g.shape_id!r} is rendered with order={opts.order!r}"
+            elif opts.tf is not None and opts.shading != "none":
+                why = f"the volume {g.shape_id!r} is shaded (shading={opts.shading!r})"
+            elif opts.error_target > 0.0:
+                why = f"error_target={opts.error_target:g} steps each ray by its own bound"
+            if why is not None:
+                raise OptionError(
+                    f"gradients of a scene with several volumes ({_volume_names(grids)}; gradients enabled on "
+                    f"{names}) take each medium's sigma_t.data in reverse mode where every volume is rendered by "
+                    "physical absorption (no single scattering) or a post-classified unshaded TF, but " + why + ": "
+                    + _SEVERAL_VOLUMES_HINT)
+        return self.options
+
+    def _media_plans(self, scene, inputs: dict) -> list:
+        """The plans of several media for their gradient: the asked media's lookup attached to the scene's tensor
+        (a padded copy, :meth:`rcq.volume.lookup.DataLookup.attached`; the replay's AD gathers scatter into
+        it), every volume's plan built afresh without empty-space skipping (the gradient is the one without
+        it), so that the primal and its replay march the same bits."""
+        self._media_gradient_options(scene, inputs)
+        grids = self.grids(scene)
+        lights, view = self._lights_and_view(scene)
+        out = []
+        with dr.resume_grad():
+            for i, g in enumerate(grids):
+                key = f"sigma_t.data@{i}"
+                opts = self.options.for_volume(self._tf_key(g)).with_(empty_space_skipping=False)
+                if key in inputs:
+                    g = dataclasses.replace(g, lookup=DataLookup.attached(inputs[key].array, g.resolution, g.wrap,
+                                                                          g.filter))
+                out.append(make_plan(g, _AttachedOptions(opts, {}), self._volume_lights(g, lights), view,
+                                     caches=new_caches(), behind=self.behind(scene, grids)))
+        return out
+
+    def _media_backward(self, scene, ray, sampler, dL, d_opacity, inputs: dict) -> None:
+        """:meth:`backward` of several media (review167): each asked medium's sigma_t.data (``sigma_t.data@i``),
+        physical absorption or post-classified TF. The primal march of every volume's pieces (march_volumes, one
+        state in ray order) gives each ray's final compensated state; the replay walks the same pieces with the
+        same sampler state and back-propagates each segment through Dr.Jit's AD into the attached lookups (the
+        replay pattern of one volume: its memory does not grow with the steps)."""
+        plans = self._media_plans(scene, inputs)
+        keep = {}
+        with dr.suspend_grad():
+            C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone(),
+                                        plan=plans, keep=keep)
+            acc = keep["acc"]
+            colour = C is not None
+            n = max(dr.width(ray.o), dr.width(ray.d), dr.width(dL))
+            with dr.resume_grad():  # dC, dT: the adjoint of S(C) + T L_env, as backward() has it
+                C_probe = dr.zeros(mi.Color3f, n)
+                T_probe = dr.zeros(mi.Float, n)
+                dr.enable_grad(C_probe, T_probe)
+                L_probe = _to_spectrum(C_probe) if colour else None
+                if L_env is not None:
+                    L_probe = T_probe * L_env if L_probe is None else L_probe + T_probe * L_env
+                if L_probe is not None:
+                    dr.backward_from(L_probe * mi.Spectrum(dL))
+                dC, dT = dr.grad(C_probe), dr.grad(T_probe)
+            if d_opacity is not None:
+                dT = dT - d_opacity
+            dr.eval(acc, T, dC, dT)
+            replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None), T)
+            self.trace(scene, ray, mi.Bool(True), sampler, plan=plans, replay=replay,
+                       camera_checked=not self.backward_checks_camera)
+            dr.eval()
 
     def random_beyond_pixels(self, scene) -> bool:
         """The image has Monte Carlo randomness besides its pixel samples and jitter: the environment's single
@@ -1445,8 +1559,8 @@ class VolumeRenderer:
         :meth:`backward`'s primal march of the same rays gives, bit for bit, where a gradient of ``inputs``
         (default :meth:`gradient_inputs`) is asked: then ``backward`` takes it instead of marching again."""
         inputs = self.gradient_inputs(scene) if inputs is None else inputs
-        if not inputs or not self.keep_final or self.random_beyond_pixels(scene):
-            return False
+        if not inputs or not self.keep_final or self.random_beyond_pixels(scene) or len(self.grids(scene)) > 1:
+            return False  # (several media: the backward pass marches its primal, _media_backward)
         if any(k in inputs for k in ALBEDO_KEYS) and self.scattering(scene) is None:
             return False  # an albedo of 0 everywhere: the forward render adds no colour, the gradient's march does
         # the gradient plan marches the forward's arithmetic on the same values (the data attached, the Phong
@@ -1622,7 +1736,7 @@ class VolumeRenderer:
         ``final``) are marched instead of walking the shape again. ``camera_checked``: the render of these very rays
         checked the camera (:meth:`_warn_camera_outside`) for this scene and sensor (the kept state's key holds
         them): not checked again (review139: its pose's read-back waited for the kernels in flight)."""
-        plans = self.plans(scene) if plan is None else [plan]
+        plans = self.plans(scene) if plan is None else (list(plan) if isinstance(plan, list) else [plan])
         if len(plans) == 1:
             # the environment's single scattering (a seed per ray from the sampler: the replay of
             # backward() draws the same directions from its clone's state)
@@ -1672,7 +1786,7 @@ class VolumeRenderer:
                                   shapes=[p.grid.shapes for p in plans], exact=self.exact_pieces,
                                   grids=[p.grid for p in plans])
             C, T, steps = march_volumes(plans, ray.o, ray.d, ray.maxt, active, pieces, background=bg,
-                                        jitter=jitter, keep=keep)
+                                        jitter=jitter, keep=keep, replay=replay)
             return C, T, L_env, steps
         if not self._box_path:
             if intervals is None:
@@ -1905,6 +2019,8 @@ class VolumeRenderer:
         ``drop_rest``: tests only (a deliberately wrong adjoint)."""
         primal = classified = None
         inputs = self.gradient_inputs(scene)  # once (it traverses the medium)
+        if len(self.grids(scene)) > 1 and plan is None:  # several media, each one's sigma_t.data (review167)
+            return self._media_backward(scene, ray, sampler, dL, d_opacity, inputs)
         # the rays' pieces inside the medium's shape, kept by the render of these very rays (with its state or
         # alone): marched by whatever march follows, without walking the shape again
         pieces = None if final is None else final.get("intervals")

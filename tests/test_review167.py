@@ -46,8 +46,9 @@ def _data(seed=1):
 
 def _scene(integrator, data, albedo=0.0, light=False, env=True, two_media=False, res=4):
     """One medium (id 'med', a 4x5x6 grid over the box [-1.5, 1.5] x [-1, 1]^2) held by two spheres of radius
-    0.5 inside it; ``two_media``: each sphere its own medium (its own grid over the same box)."""
-    def medium(**extra):
+    0.5 inside it; ``two_media``: each sphere its own medium, its own grid over the same box (``data`` then a
+    pair, sphere s0's and s1's)."""
+    def medium(data=data, **extra):
         return {"type": "heterogeneous", "albedo": albedo, "scale": 2.0, **extra,
                 "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
                             "to_world": T().translate([-1.5, -1, -1]).scale([3, 2, 2])}}
@@ -59,7 +60,7 @@ def _scene(integrator, data, albedo=0.0, light=False, env=True, two_media=False,
         d["med"] = medium(id="med")
     for i, c in enumerate(CENTERS):
         d[f"s{i}"] = {"type": "sphere", "center": list(c), "radius": RADIUS, "bsdf": {"type": "null"},
-                      "interior": medium() if two_media else {"type": "ref", "id": "med"}}
+                      "interior": medium(data[i]) if two_media else {"type": "ref", "id": "med"}}
     if env:
         d["env"] = {"type": "constant", "radiance": {"type": "rgb", "value": ENV.tolist()}}
     if light:
@@ -86,7 +87,8 @@ def _sphere_interval(o, d, c, r):
 
 
 def _twin_loss(scene, o, d, dL, grid, opts=None):
-    """sum dL . L of the float64 twin (see the module docstring), L = C + T L_env."""
+    """sum dL . L of the float64 twin (see the module docstring), L = C + T L_env. ``grid``: one grid, or a list
+    of each sphere's (several media)."""
     opts = opts or scene.integrator().renderer.options
     n = len(o)
     C, Tr = np.zeros((n, 3)), np.ones(n)
@@ -98,7 +100,8 @@ def _twin_loss(scene, o, d, dL, grid, opts=None):
             if not hit:
                 continue
             t0 = max(t0, 0.0)
-            Ci, Ti = march_ref(grid, opts, (o[i] + t0 * d[i])[None], d[i][None], maxt=t1 - t0)
+            g = grid[order[i, k]] if isinstance(grid, list) else grid
+            Ci, Ti = march_ref(g, opts, (o[i] + t0 * d[i])[None], d[i][None], maxt=t1 - t0)
             if Ci is not None:
                 C[i] += Tr[i] * Ci[0]
             Tr[i] *= Ti[0]
@@ -310,22 +313,128 @@ def test_the_reverse_replay_launches_the_same_kernels_at_four_times_the_steps():
     assert counts[0] == counts[1], counts
 
 
-def test_several_media_stay_refused_saying_what_is_supported():
-    """Two spheres, each its own medium (its own grid), a gradient on one's sigma_t.data: still refused, the
-    OptionError saying that a scene of one medium (in one shape or several shapes) is differentiated and that
-    one medium may be the interior of several shapes."""
-    scene = _scene({}, _data(), two_media=True)
+# -- several media, each its own grid ----------------------------------------------------------------------------
+
+def _two_media(integrator, **kw):
+    return _scene(integrator, (_data(1), _data(5)), two_media=True, **kw)
+
+
+@pytest.mark.parametrize("mode", ["physical", "post"])
+def test_each_of_two_media_has_its_data_gradient_matching_the_twin(mode):
+    """Two spheres, each its own medium and grid (two organs, two scans), both grids' sigma_t.data asked.
+    Before: OptionError "gradients of a scene with several volumes ... are not supported". Now the reverse mode
+    (the primal march of both media's pieces onto one state, then its replay) gives each grid its gradient:
+    within 2e-4 of the largest central difference of the float64 twin (measured 2.2e-7 and 3.7e-7 physical,
+    4.0e-7 and 5.1e-7 post-classified)."""
+    scene = _two_media({} if mode == "physical" else TF)
+    o, d, dL = _rays()
     params = mi.traverse(scene)
-    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    keys = ["s0.interior_medium.sigma_t.data", "s1.interior_medium.sigma_t.data"]
+    for k in keys:
+        dr.enable_grad(params[k])
+    params.update()
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    R = scene.integrator().renderer
+    with pytest.warns(UserWarning, match="scale") if mode != "physical" else _nothing():
+        R.backward(scene, ray, None, mi.Color3f(*dL.T.astype(np.float32)))
+    by_shape = {g.shape_id: g for g in R.grids(scene)}
+    grids = [by_shape["s0"], by_shape["s1"]]
+    for key, grid in zip(keys, grids, strict=True):
+        g = np.array(dr.grad(params[key]), dtype=np.float64).reshape(grid.data.shape)
+        held = grid.data.copy()
+
+        def loss(x, grid=grid, held=held):
+            grid.data = x
+            try:
+                return _twin_loss(scene, o, d, dL, grids)
+            finally:
+                grid.data = held
+        fd = _central(loss, held.astype(np.float64))
+        err = np.abs(g - fd).max() / np.abs(fd).max()
+        print(f"{mode} {key}: max|fd| {np.abs(fd).max():.4g}, error {err:.3g} of it")
+        assert np.abs(fd).max() > 0.05
+        assert err <= TOL, err
+
+
+@pytest.mark.filterwarnings("ignore:the medium's scale")
+@pytest.mark.parametrize("integrator", [{}, TF])
+def test_one_of_two_media_through_mi_render_matches_the_kernel(integrator):
+    """dr.backward through mi.render (its render_backward) with the second medium's data alone asked: its
+    gradient along a random direction within 2e-3 of a central difference of the kernel's images (1e-3 steps;
+    measured 9e-5 physical, 1.4e-4 post), and the first medium's data gets none (no gradient enabled there)."""
+    rng = np.random.default_rng(7)
+    key = "s1.interior_medium.sigma_t.data"
+    scene = _two_media(integrator, res=8)
+    params = mi.traverse(scene)
+    x0 = np.array(params[key])
+    t = rng.uniform(-1, 1, x0.shape).astype(np.float32)
     dr.enable_grad(params[key])
     params.update()
+    img = mi.render(scene, params, spp=2, seed=3)
+    w = rng.uniform(-1, 1, np.array(img).shape).astype(np.float32)
+    dr.backward(dr.sum(img * mi.TensorXf(w), axis=None))
+    rev = float(np.sum(np.array(dr.grad(params[key]), dtype=np.float64) * t))
+    assert not dr.grad_enabled(params["s0.interior_medium.sigma_t.data"])
+
+    def loss(x):
+        s = _two_media(integrator, res=8)
+        p = mi.traverse(s)
+        p[key] = mi.TensorXf(x.astype(np.float32))
+        p.update()
+        return float(np.sum(np.array(mi.render(s, p, spp=2, seed=3), dtype=np.float64) * w))
+    fd = (loss(x0 + 1e-3 * t) - loss(x0 - 1e-3 * t)) / 2e-3
+    print(rev, fd)
+    assert abs(fd) > 1e-3
+    assert abs(rev - fd) <= 2e-3 * abs(fd)
+
+
+def test_the_reverse_replay_of_two_media_launches_the_same_kernels_at_four_times_the_steps():
+    """The replay pattern with several media: the kernels of the reverse mode do not grow with the steps
+    (f = 1 and f = 4: the same count), its memory the loop state's."""
+    o, d, dL = _rays()
+
+    def kernels(f):
+        scene = _two_media({"samples_per_voxel": f})
+        dr.kernel_history()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+            g = _backward(scene, "s1.interior_medium.sigma_t.data", o, d, dL)
+            n = sum(1 for k in dr.kernel_history((dr.KernelType.JIT,)) if k.get("size", 0) > 1)
+        assert np.abs(g).max() > 0.0
+        return n
+    counts = [kernels(1.0), kernels(4.0)]
+    assert counts[0] == counts[1], counts
+
+
+def _refusal(scene, keys, forward=False):
+    params = mi.traverse(scene)
+    for k in keys:
+        dr.enable_grad(params[k])
+    params.update()
     with pytest.raises(Exception) as info:
-        mi.render(scene, params, spp=1)
+        img = mi.render(scene, params, spp=1)
+        if forward:
+            dr.forward_to(img)
+        else:
+            dr.backward(dr.sum(img, axis=None))
     cause = info.value
     while cause.__cause__ is not None:
         cause = cause.__cause__
     assert isinstance(cause, OptionError), cause
-    said = str(cause)
-    for what in ("several volumes", "one medium (in one shape or several shapes)",
-                 "one medium may be the interior of several shapes", "prbvolpath"):
+    return str(cause)
+
+
+def test_what_several_media_do_not_take_is_refused_saying_what_is_supported():
+    """The cases of several media not finished stay refused, each saying what is supported: forward mode
+    (dr.forward_to: "take the reverse mode"), single scattering (a sun with albedo 0.6: its shadow rays cross
+    the media), and a medium's albedo asked; the message names the asked parameters and says that one
+    medium (in one shape or several shapes) is differentiated and one medium may be the interior of several
+    shapes."""
+    said = _refusal(_two_media({}), ["s1.interior_medium.sigma_t.data"], forward=True)
+    assert "forward-mode derivative" in said and "reverse mode (dr.backward)" in said and "'s1'" in said, said
+    said = _refusal(_two_media({}, albedo=0.6, light=True), ["s0.interior_medium.sigma_t.data"])
+    assert "physical absorption (no single scattering)" in said and "scatters light" in said, said
+    for what in ("one medium (in one shape or several shapes)", "one medium may be the interior of several shapes",
+                 "prbvolpath"):
         assert what in said, (what, said)
+    said = _refusal(_two_media({}, albedo=0.6, light=True), ["s0.interior_medium.albedo.value.value"])
+    assert "several volumes" in said and "'albedo.value.value'" in said, said

@@ -135,7 +135,8 @@ def test_a_cmyk_jpeg_target_is_read_as_its_rgb(tmp_path):
 
 def test_several_volumes_gradient_refusal_reads_as_a_sentence():
     """Two volumes of the user's own (cubes 'a' and 'b', each its own medium), a gradient enabled on
-    'b.interior_medium.sigma_t.data', ``dr.backward``. Refused, as the README says (by mi.render itself, before
+    'b.interior_medium.albedo.value.value' (its sigma_t.data is differentiated since review167), ``dr.backward``.
+    Refused, as the README says (by mi.render itself, before
     the forward render: tests/test_review25.py); before, the line read
     "not supported ('b''s 'sigma_t.data' has gradients enabled)"; now "(the volume 'b' has gradients
     enabled on its 'sigma_t.data')"."""
@@ -156,14 +157,14 @@ def test_several_volumes_gradient_refusal_reads_as_a_sentence():
                           "cam": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8},
                                   "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])}})
     params = mi.traverse(scene)
-    key = "b.interior_medium.sigma_t.data"
+    key = "b.interior_medium.albedo.value.value"
     dr.enable_grad(params[key])
     params.update()
     with pytest.raises(Exception) as info:
         dr.backward(dr.mean(mi.render(scene, params, spp=1)))
     err = info.value if isinstance(info.value, fit.OptionError) else info.value.__cause__
     assert isinstance(err, fit.OptionError), repr(info.value)
-    assert "(the volume 'b' has gradients enabled on its 'sigma_t.data')" in str(err) and "''s" not in str(err)
+    assert "(the volume 'b' has gradients enabled on its 'albedo.value.value')" in str(err) and "''s" not in str(err)
 
 
 def test_an_rgb_tensor_assigned_to_the_grid_names_the_shape_to_give():

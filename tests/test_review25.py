@@ -187,11 +187,11 @@ def _two_volumes(integrator, shared=False):
     return _scene(integrator, {"s0": _camera(res=16, as_dict=True), "sky": SKY}, **shapes)
 
 
-@pytest.mark.parametrize("case", ["data", "tf", "one volume, fixed point"])
+@pytest.mark.parametrize("case", ["albedo", "tf", "one volume, fixed point"])
 def test_a_gradient_the_scene_cannot_have_is_refused_at_the_forward_render(case):
-    """A user enables a gradient in a scene with two volumes (on one's ``sigma_t.data``, or on the TF's
-    opacities), or on a setting without a derivative (a scene whose one medium two shapes hold was refused too
-    until review167, which differentiates it: tests/test_review167.py)
+    """A user enables a gradient in a scene with two volumes (on one's albedo, or on the TF's opacities), or on
+    a setting without a derivative (a scene whose one medium two shapes hold, and each medium's ``sigma_t.data``
+    of several, were refused too until review167, which differentiates them: tests/test_review167.py)
     (``accumulation_bits=12``), and runs ``img = mi.render(scene, params=params); dr.backward(loss(img))``.
     Before: the forward render ran in full (0.34 s for 64^2 x 4 spp) and the OptionError came only at
     dr.backward. Now: mi.render raises it at once, saying what to change; with the gradient disabled the same
@@ -204,7 +204,7 @@ def test_a_gradient_the_scene_cannot_have_is_refused_at_the_forward_render(case)
     else:
         scene = _two_volumes({"type": "raycast", **(tf if case == "tf" else {})}, shared=case == "shared")
         key = "integrator.tf_points_alpha" if case == "tf" else next(
-            k for k in mi.traverse(scene).keys() if k.endswith("sigma_t.data"))
+            k for k in mi.traverse(scene).keys() if k.endswith("albedo.value.value"))
         said = "several volumes"
     params = mi.traverse(scene)
     dr.enable_grad(params[key])

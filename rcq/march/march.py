@@ -199,7 +199,7 @@ def march(plan: MarchPlan, o, d, maxt, active, background=None, jitter=None, int
     return C, T, taken
 
 
-def march_volumes(plans: list, o, d, maxt, active, pieces, background=None, jitter=None, keep=None):
+def march_volumes(plans: list, o, d, maxt, active, pieces, background=None, jitter=None, keep=None, replay=None):
     """Several volumes along the same rays, composited in ray order with one compositing state.
 
     ``plans[v]`` marches volume v; ``pieces`` are the rays' pieces ``[(t_in,
@@ -210,20 +210,25 @@ def march_volumes(plans: list, o, d, maxt, active, pieces, background=None, jitt
     back to front in reverse, so that the result is the single-volume
     compositing of the concatenated sample sequence. Every plan must share
     the compositor's configuration (``plans[0].compositor`` opens and closes
-    the state). Returns ``(C, T, steps)`` as :func:`march`; ``keep`` as there.
+    the state). Returns ``(C, T, steps)`` as :func:`march`; ``keep`` and ``replay`` (the reverse mode's
+    second walk of the same pieces, review167) as there.
     """
     comp = plans[0].compositor
     dirs = [local_ray(p.grid.to_local, o, d)[1] for p in plans]
     active = mi.Bool(active)
     acc = comp.init(dr.width(o), background)
+    if replay is not None:
+        acc = replay.wrap(acc)
     taken = mi.Float(0.0)
     for t0, t1, which in (reversed(pieces) if comp.reverse else pieces):
         for v, plan in enumerate(plans):
             here = active & (which == v)
             a0, o0, length = _from_entry(plan.grid.to_local, o, d, t0, t1, here)
             acc, steps = _march_interval(plan, acc, a0, dirs[v], o0, d, mi.Float(0.0), length,
-                                         here & (length > 0.0), jitter)
+                                         here & (length > 0.0), jitter, replay)
             taken += steps
+    if replay is not None:
+        acc = replay.unwrap(acc)
     if keep is not None:
         keep["acc"], keep["compositor"] = acc, comp
     C, T = comp.finish(acc)

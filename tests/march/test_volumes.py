@@ -265,6 +265,8 @@ def test_volume_tf_set_later_is_checked_too():
 
 
 def test_gradients_with_several_volumes_are_refused():
+    """A medium's sigma_t.data of several: its reverse mode since review167 (tests/test_review167.py), named by the
+    volume's index (``sigma_t.data@i``); forward mode (the gradient plan) refused, and any other parameter."""
     import drjit as dr
 
     scene = _scene({"type": "raycast"}, {k: _volume(**v) for k, v in TWO.items()})
@@ -272,7 +274,10 @@ def test_gradients_with_several_volumes_are_refused():
     key = next(k for k in params.keys() if k.startswith("right") and k.endswith("sigma_t.data"))
     dr.enable_grad(params[key])
     params.update()
-    with pytest.raises(OptionError, match=r"several volumes \(.*'right'.*\) are not supported"):
-        scene.integrator().renderer.gradient_inputs(scene)
+    R = scene.integrator().renderer
+    inputs = R.gradient_inputs(scene)
+    assert len(inputs) == 1 and next(iter(inputs)).startswith("sigma_t.data@")
+    with pytest.raises(OptionError, match=r"forward-mode derivative .* several volumes \(.*'right'.*\)"):
+        R.gradient_plan(scene, inputs=inputs)
     with pytest.raises(OptionError, match="several volumes"):
-        scene.integrator().renderer.gradient_plan(scene, inputs={})
+        R.gradient_plan(scene, inputs={})
