@@ -1761,11 +1761,14 @@ class VolumeRenderer:
             sensor_medium = sensor.get_medium() if sensor is not None else None
         if not camera_checked:
             self._warn_camera_outside(scene, sensor_medium)
-        if len(plans) == 1 and len(plan.grid.shapes) > 1 and self.one_medium_as_intervals:
-            # one medium in several shapes: its pieces (volpath's rule, rcq.march.extent) are one volume's
-            # intervals, marched by march() as a medium in one shape's are (the same segments composited in ray
-            # order onto one state, as march_volumes does), so that its replay (reverse mode) walks them again;
-            # ``intervals`` given (kept by the render of these rays): marched without walking again (review167)
+        if (len(plans) == 1 and len(plan.grid.shapes) > 1 and self.one_medium_as_intervals
+                and (replay is not None or keep is not None or intervals is not None)):
+            # one medium in several shapes, a state kept or replayed: its pieces (volpath's rule,
+            # rcq.march.extent) are one volume's intervals, marched by march() as a medium in one shape's are (the
+            # same segments composited in ray order onto one state as march_volumes does: the same bits), so that
+            # its replay (reverse mode) walks them again; ``intervals`` given (kept by the render of these rays):
+            # marched without walking again (review167). A render that keeps nothing takes march_volumes, as
+            # before (march() measured 1.10 times its time in physical absorption: BENCHMARKS.md, "review167")
             if intervals is None:
                 m = plan.grid.medium
                 start = 0 if sensor_medium is not None and sensor_medium.ptr == m.ptr else -1

@@ -16,7 +16,7 @@ the piece's start (the spheres lie strictly inside the grid's box, so a piece's 
 back (:math:`C = C_0 + T_0 C_1`, :math:`T = T_0 T_1`). Central differences of its loss (float64, step 1e-4 on a
 loss linear in the data through trilinear weights, smooth in the TF's values: a TF of two points at 0 and 1 on
 data in [0.1, 0.9] has no kink) err by far less than the tolerance 2e-4 of the largest entry (the one-volume
-bound of tests/test_gradients.py); measured 1e-7 to 5e-7.
+bound of tests/test_gradients.py); measured 1.4e-7 to 7.0e-7.
 """
 
 from __future__ import annotations
@@ -69,10 +69,16 @@ def _scene(integrator, data, albedo=0.0, light=False, env=True, two_media=False,
 
 
 def _rays(seed=2, n=40):
-    """Rays from z = 3 towards the plane z = 0 over both spheres (some miss both, some cross both)."""
+    """n rays: half from z = 3 towards the plane z = 0 over the spheres (one sphere each at most, some miss
+    both), half from x = -3 along the line of their centres (through both: two pieces each, some miss)."""
     rng = np.random.default_rng(seed)
-    o = np.stack([rng.uniform(-1.3, 1.3, n), rng.uniform(-0.6, 0.6, n), np.full(n, 3.0)], 1)
-    tgt = np.stack([rng.uniform(-1.3, 1.3, n), rng.uniform(-0.6, 0.6, n), np.zeros(n)], 1)
+    m = n // 2
+    o = np.stack([rng.uniform(-1.3, 1.3, m), rng.uniform(-0.6, 0.6, m), np.full(m, 3.0)], 1)
+    tgt = np.stack([rng.uniform(-1.3, 1.3, m), rng.uniform(-0.6, 0.6, m), np.zeros(m)], 1)
+    o = np.concatenate([o, np.stack([np.full(n - m, -3.0), rng.uniform(-0.45, 0.45, n - m),
+                                     rng.uniform(-0.45, 0.45, n - m)], 1)])
+    tgt = np.concatenate([tgt, np.stack([np.full(n - m, 3.0), rng.uniform(-0.45, 0.45, n - m),
+                                         rng.uniform(-0.45, 0.45, n - m)], 1)])
     d = tgt - o
     return o, d / np.linalg.norm(d, axis=1, keepdims=True), rng.uniform(-1, 1, (n, 3))
 
@@ -133,9 +139,9 @@ def _backward(scene, key, o, d, dL):
 def test_the_data_gradient_of_one_medium_in_two_spheres_matches_the_twin(mode):
     """A user optimises one grid that two spheres hold (two organs of one scan) and asks ``sigma_t.data``'s
     gradient. Before: OptionError "gradients of a scene with several volumes (or one medium in several shapes)
-    are not supported". Now the reverse mode's gradient (120 voxels, 40 rays, some through both spheres) is
-    within 2e-4 of the largest central difference of the float64 twin (measured 2.3e-7 physical, 4.6e-7 post,
-    4.6e-7 pre), and the gradient is not that of one sphere alone (the rays through the second sphere move it
+    are not supported". Now the reverse mode's gradient (120 voxels, 40 rays, 20 along the spheres' centres through both) is
+    within 2e-4 of the largest central difference of the float64 twin (measured 1.7e-7 physical, 1.4e-7 post,
+    1.5e-7 pre), and the gradient is not that of one sphere alone (the rays through the second sphere move it
     by more than 0.1 of its largest entry)."""
     integrator = {} if mode == "physical" else {**TF, "order": mode}
     data = _data()
@@ -181,7 +187,7 @@ class _nothing:
 def test_the_tf_gradient_of_one_medium_in_two_spheres_matches_the_twin(key):
     """The TF's colours or opacities asked in the scene whose one medium two spheres hold (post-classified,
     the explicit TF adjoint). Before: refused as several volumes. Now within 2e-4 of the largest central
-    difference of the twin in the TF's points (measured 1.7e-7 colours, 1.0e-7 opacities)."""
+    difference of the twin in the TF's points (measured 1.4e-7 colours, 6.8e-7 opacities)."""
     data = _data()
     o, d, dL = _rays()
     scene = _scene(TF, data)
@@ -281,19 +287,22 @@ def test_single_scattering_through_both_spheres_has_its_derivative(key, monkeypa
 @pytest.mark.filterwarnings("ignore:the medium's scale")
 @pytest.mark.parametrize("integrator", [{}, TF])
 def test_the_forward_render_of_one_medium_in_two_shapes_is_the_same_image(integrator):
-    """The forward render of the scene whose one medium two spheres hold now marches the medium's pieces by
-    ``march`` (one volume's intervals) instead of ``march_volumes``: the same image bit for bit (16x16, 1 spp;
-    ``one_medium_as_intervals = False`` is the code before)."""
-    R_cls = type(_scene(integrator, _data()).integrator().renderer)
-    images = []
-    for flag in (True, False):
-        R_cls.one_medium_as_intervals = flag
-        try:
-            images.append(np.array(mi.render(_scene(integrator, _data(), res=16), spp=1, seed=1)))
-        finally:
-            R_cls.one_medium_as_intervals = True
-    assert images[0].std() > 1e-2  # the spheres are seen
-    assert np.array_equal(images[0], images[1])
+    """A render whose state is kept for a backward pass (``final``, as mi.render keeps it where a gradient
+    follows) now marches the medium's pieces by ``march`` (one volume's intervals), a render that keeps nothing
+    by ``march_volumes`` as before: the same radiance bit for bit (40 rays, some through both spheres), and the
+    kept state holds the pieces the replay marches without walking the scene again."""
+    scene = _scene(integrator, _data())
+    R = scene.integrator().renderer
+    o, d, _ = _rays()
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    final = {}
+    kept = np.array(R.sample(scene, ray, final=final)[0])
+    plain = np.array(R.sample(scene, ray)[0])
+    assert plain.std() > 1e-2  # the spheres are seen
+    assert np.array_equal(kept, plain)
+    assert len(final["intervals"]) >= 2  # (rays cross both spheres: two pieces)
+    t0, t1 = final["intervals"][1]
+    assert np.sum(np.array(t1) > np.array(t0)) >= 5  # (and their second pieces are marched)
 
 
 def test_the_reverse_replay_launches_the_same_kernels_at_four_times_the_steps():
@@ -324,8 +333,8 @@ def test_each_of_two_media_has_its_data_gradient_matching_the_twin(mode):
     """Two spheres, each its own medium and grid (two organs, two scans), both grids' sigma_t.data asked.
     Before: OptionError "gradients of a scene with several volumes ... are not supported". Now the reverse mode
     (the primal march of both media's pieces onto one state, then its replay) gives each grid its gradient:
-    within 2e-4 of the largest central difference of the float64 twin (measured 2.2e-7 and 3.7e-7 physical,
-    4.0e-7 and 5.1e-7 post-classified)."""
+    within 2e-4 of the largest central difference of the float64 twin (measured 2.7e-7 and 5.1e-7 physical,
+    1.5e-7 and 7.0e-7 post-classified; half the rays cross both spheres, two pieces composited onto one state)."""
     scene = _two_media({} if mode == "physical" else TF)
     o, d, dL = _rays()
     params = mi.traverse(scene)

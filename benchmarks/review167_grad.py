@@ -1,0 +1,85 @@
+"""review167: the reverse-mode data gradient of one medium held by two spheres, and of two media (two spheres, each
+its own grid), against the forward render of the same scene, in one process.
+
+Each case (a 48x32x32 grid over the box [-1.5, 1.5] x [-1, 1]^2, two balls of radius 0.5 inside it, an
+orthographic camera, 64^2, 1 spp; physical absorption or a post-classified linear TF): ``--repeats`` pairs of a
+forward render (no gradient enabled) and ``mi.render`` + ``dr.backward`` (every grid's data asked), the first pair
+left out. Printed: the medians (ms) and their ratio.
+
+    python benchmarks/review167_grad.py [--variant llvm_ad_rgb] [--res 64] [--repeats 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+from common import add_variant
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_variant(ap)
+    ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--repeats", type=int, default=6)
+    args = ap.parse_args()
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+
+    import rcq
+
+    rcq.set_variant(args.variant)
+    T = mi.ScalarTransform4f
+    tf = {"tf": "linear", "tf_points": "0 0.2 0.5 0.9 0.3; 1 0.9 0.4 0.1 0.8"}
+    grids = [np.random.default_rng(s).uniform(0.1, 0.9, (32, 32, 48)).astype(np.float32) for s in (0, 1)]
+
+    def scene(integrator, two_media):
+        def medium(data, **extra):
+            return {"type": "heterogeneous", "albedo": 0.0, "scale": 2.0, **extra,
+                    "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data[..., None]),
+                                "to_world": T().translate([-1.5, -1, -1]).scale([3, 2, 2])}}
+        d = {"type": "scene", "integrator": {"type": "raycast", **integrator},
+             "env": {"type": "constant", "radiance": {"type": "rgb", "value": [0.5, 0.7, 1.0]}},
+             "sensor": {"type": "orthographic", "to_world": T().look_at(origin=[0, 0, 5], target=[0, 0, 0],
+                                                                       up=[0, 1, 0]) @ T().scale([1.5, 1, 1]),
+                        "film": {"type": "hdrfilm", "width": args.res, "height": args.res}}}
+        if not two_media:
+            d["med"] = medium(grids[0], id="med")
+        for i, c in enumerate([(-0.7, 0.0, 0.0), (0.7, 0.1, 0.0)]):
+            d[f"s{i}"] = {"type": "sphere", "center": list(c), "radius": 0.5, "bsdf": {"type": "null"},
+                          "interior": medium(grids[i]) if two_media else {"type": "ref", "id": "med"}}
+        return mi.load_dict(d)
+
+    for name, integrator, two in (("one medium, two spheres, physical", {}, False),
+                                  ("one medium, two spheres, TF post", tf, False),
+                                  ("two media, physical", {}, True), ("two media, TF post", tf, True)):
+        sc = scene(integrator, two)
+        p = mi.traverse(sc)
+        keys = [k for k in p.keys() if k.endswith("sigma_t.data")]
+        fw, bw = [], []
+        for r in range(args.repeats):
+            for k in keys:
+                dr.disable_grad(p[k])
+            p.update()
+            t0 = time.perf_counter()
+            dr.eval(mi.render(sc, p, spp=1, seed=r))
+            dr.sync_thread()
+            fw.append(time.perf_counter() - t0)
+            for k in keys:
+                dr.enable_grad(p[k])
+            p.update()
+            t0 = time.perf_counter()
+            dr.backward(dr.sum(mi.render(sc, p, spp=1, seed=r), axis=None))
+            dr.eval([dr.grad(p[k]) for k in keys])
+            dr.sync_thread()
+            bw.append(time.perf_counter() - t0)
+            for k in keys:
+                dr.set_grad(p[k], 0)
+        a, b = statistics.median(fw[1:]), statistics.median(bw[1:])
+        print(f"| {name} | {a * 1e3:.1f} | {b * 1e3:.1f} | {b / a:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
