@@ -139,10 +139,10 @@ def _backward(scene, key, o, d, dL):
 def test_the_data_gradient_of_one_medium_in_two_spheres_matches_the_twin(mode):
     """A user optimises one grid that two spheres hold (two organs of one scan) and asks ``sigma_t.data``'s
     gradient. Before: OptionError "gradients of a scene with several volumes (or one medium in several shapes)
-    are not supported". Now the reverse mode's gradient (120 voxels, 40 rays, 20 along the spheres' centres through both) is
-    within 2e-4 of the largest central difference of the float64 twin (measured 1.7e-7 physical, 1.4e-7 post,
-    1.5e-7 pre), and the gradient is not that of one sphere alone (the rays through the second sphere move it
-    by more than 0.1 of its largest entry)."""
+    are not supported". Now the reverse mode's gradient (120 voxels, 40 rays, 20 along the spheres' centres
+    through both) is within 2e-4 of the largest central difference of the float64 twin (measured 1.7e-7
+    physical, 1.4e-7 post, 1.5e-7 pre), and the gradient is not that of one sphere alone (the rays through the
+    second sphere move it by more than 0.1 of its largest entry)."""
     integrator = {} if mode == "physical" else {**TF, "order": mode}
     data = _data()
     o, d, dL = _rays()
