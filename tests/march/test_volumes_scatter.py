@@ -117,7 +117,8 @@ def test_two_volumes_lit_by_a_constant_environment_agree_with_volpath():
 
 
 def test_gradients_of_two_scattering_volumes_are_refused():
-    # the several volumes' shadow walk has no reverse mode: a gradient asked is refused by name
+    # the several volumes' shadow walk carries the derivative of the sample's own medium alone (review167: one
+    # medium in several shapes): a gradient of several scattering media is refused by name
     import drjit as dr
 
     rs = _scene({"type": "raycast"}, sun=True)
@@ -125,12 +126,9 @@ def test_gradients_of_two_scattering_volumes_are_refused():
     key = "right.interior_medium.sigma_t.data"
     dr.enable_grad(params[key])
     params.update()
-    with pytest.raises(OptionError, match="several volumes.*'right'"):
-        rs.integrator().renderer.gradient_inputs(rs)
-    with pytest.raises(NotImplementedError, match="several volumes"):  # and the walk itself refuses a weight
-        exit = rs.integrator().renderer.scattering(rs, rs.integrator().renderer.grids(rs)[1]).exit
-        shadow = scatter.make_shadow(None, None, exit)
-        shadow(mi.Point3f(0.6, 0, 0), mi.Vector3f(-1, 0, 0), mi.Float(dr.inf), weight=mi.Float(1.0))
+    R = rs.integrator().renderer
+    with pytest.raises(OptionError, match=r"several volumes.*'right'.*scatters light"):
+        R.gradient_options(rs, R.gradient_inputs(rs))
 
 
 def _unit(rng, n):
