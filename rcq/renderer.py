@@ -20,6 +20,11 @@ and its kernel unchanged. Single scattering with several volumes: each
 volume's plan scatters with its own albedo and phase, and its shadow rays
 cross every volume (:class:`rcq.march.scatter.MediaExit`); the environment's
 directions come from one seed per ray shared by the volumes.
+
+Their gradients (review167): one medium held by several shapes is one volume's, its pieces marched and
+replayed as that volume's intervals (:func:`rcq.march.march.march`; its shadow walk differentiates the
+pieces in it); several media take each medium's ``sigma_t.data`` in reverse mode
+(:meth:`VolumeRenderer._media_backward`: the primal march and its replay by ``march_volumes``).
 """
 
 from __future__ import annotations
