@@ -170,7 +170,8 @@ def _inside(bary, slack):
     return (bu >= -slack) & (bv >= -slack) & (bu + bv <= 1.0 + slack)
 
 
-#: the meshes' neighbours across each edge (:func:`mesh_neighbours`), by their faces buffer's Dr.Jit variable index
+#: the meshes' neighbours across each edge (:func:`mesh_neighbours`), by their faces buffer's Dr.Jit variable index,
+#: each with the two buffers it was made from (held, so that their indices are not another mesh's: review169)
 _NEIGHBOURS: dict = {}
 
 
@@ -183,7 +184,7 @@ def mesh_neighbours(mesh):
     key = (buf.index, pos.index, mesh.face_count(), mesh.vertex_count())
     got = _NEIGHBOURS.get(key)
     if got is not None:
-        return got
+        return got[0]
     # the vertices by their positions: a mesh with a normal or a uv of each face's own (Mitsuba's cube: 24 vertices)
     # repeats a corner once for each face, and its edges share positions, not indices
     _, same = np.unique(np.array(pos, np.float32).reshape(-1, 3), axis=0, return_inverse=True)
@@ -199,10 +200,14 @@ def mesh_neighbours(mesh):
     fa, fb = face[order[pair]], face[order[pair + 1]]
     adj[fa, k[order[pair]]] = fb
     adj[fb, k[order[pair + 1]]] = fa
-    if len(_NEIGHBOURS) >= 64:
+    held = sum(dr.width(b) + dr.width(q) for _, b, q in _NEIGHBOURS.values())
+    if len(_NEIGHBOURS) >= 64 or held + dr.width(buf) + dr.width(pos) > 1 << 26:  # (the freed meshes' buffers held)
         _NEIGHBOURS.clear()
     out = mi.UInt32(adj.ravel().astype(np.uint32))
-    _NEIGHBOURS[key] = out
+    # the buffers held with it: Dr.Jit gives a freed variable's index to the next one, and a mesh loaded after this
+    # one was freed (an obj of as many vertices and faces) had its buffers' indices and was given these neighbours
+    # (review169)
+    _NEIGHBOURS[key] = (out, buf, pos)
     return out
 
 
