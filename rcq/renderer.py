@@ -346,11 +346,25 @@ def _warn_rounded_opacities(grid: Grid, opts: RaycastOptions) -> None:
         def step(a: float) -> float:  # a' on a whole step, in float64
             return 1.0 if a >= 1.0 else -math.expm1(math.log1p(-a) * ratio)
 
-        lost = [(w, a, step(a)) for w, a in rows if step(a) * 2.0 ** n < half]
+        # the opacity the march composites: with order=pre and storage_bits the classified grid's stored code
+        # (review169: a fog of 0.003 at 8 bits is stored as 1/255, whose a' at f = 2, 0.0019627, codes 1 in an
+        # 8-bit buffer, where 0.003's 0.0015 would code 0; it was said to vanish and rendered 0.0625); one stored
+        # as 0 is said below (storage_bits)
+        if opts.storage_bits and opts.order == "pre":
+            levels = 2.0 ** opts.storage_bits - 1.0
+
+            def code(x: float) -> float:  # rcq.volume.classify._store's rounding (half up)
+                return math.floor(x * levels + 0.5) / levels
+
+            kept = [(w, a, code(math.sqrt(a)) ** 2 if opts.alpha_encoding == "sqrt" else code(a)) for w, a in rows]
+            kept = [(w, a, st) for w, a, st in kept if st > 0.0]
+        else:
+            kept = [(w, a, a) for w, a in rows]
+        lost = [(w, a, step(st)) for w, a, st in kept if step(st) * 2.0 ** n < half]
         if lost:
             least = min(ap for _, _, ap in lost)
             need = _first_bits(lambda b: least * 2.0 ** b >= half, 32)
-            every = len(lost) == len(rows)
+            every = len(lost) == len(rows)  # (every opacity: a stored 0 is lost too)
             w, a, ap = max(lost, key=lambda r: r[2]) if every else lost[0]
             more = f" (and {len(lost) - 1} more)" if len(lost) > 1 and not every else ""
             what = (f"every opacity of the transfer function rounds to 0 (the largest, {w}: {a:.4g}, " if every

@@ -53,3 +53,22 @@ def test_a_second_mesh_of_the_same_size_gets_its_own_neighbours(tmp_path):
             del m
             gc.collect()
     assert not wrong, f"meshes given another's neighbours: {wrong}"
+
+
+def test_a_stored_opacity_that_rounds_up_is_not_said_to_vanish():
+    """A user renders a thin fog (TF opacity 0.003 per voxel length) with ``order='pre'``, ``storage_bits=8`` and
+    ``accumulation_bits=8`` at samples_per_voxel=2. The classified grid stores round(0.003 * 255) / 255 = 1/255 =
+    0.0039216, so each step's opacity is a' = 1 - (1 - 1/255)^(1/2) = 0.0019627, above the 8-bit buffer's half
+    LSB 2^-9 = 0.0019531: code 1, and the image is not the background (its largest value 0.0625, 16 steps of
+    1/256). review165's warning took a' of the TF's own 0.003 (0.0015009, code 0) and said 'every opacity of the
+    transfer function rounds to 0 ... the volume adds nothing to the image (the background alone)'. Now it takes
+    the stored opacity where the classified grid is stored in fixed point: nothing is said. Without storage_bits
+    (float classified grid) the same fog is still said to vanish, and renders 0."""
+    from tests.test_review165 import _cube, _render_said
+
+    top, said = _render_said(_cube(0.003, order="pre", storage_bits=8, accumulation_bits=8, samples_per_voxel=2.0))
+    assert top > 0.0
+    assert said == [], said
+    top, said = _render_said(_cube(0.003, order="pre", accumulation_bits=8, samples_per_voxel=2.0))
+    assert top == 0.0
+    assert len(said) == 1 and "every opacity of the transfer function rounds to 0" in said[0], said
