@@ -661,7 +661,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                     with dr.resume_grad():
                         plan = R.gradient_plan(scene, plan_inputs, tangents=None if self.forward_nested_evaluated
                                                else {k: t for (k, _), (_, t) in zip(inputs.items(), tangents,
-                                                                                     strict=True) if k in seeded})
+                                                                                     strict=True) if k in seeded},
+                                               tf_tangents={k: t for (k, _), (_, t) in zip(inputs.items(), tangents,
+                                                                                        strict=True) if k in seeded})
                         # The parameters' tangents exist before the loop is recorded (Mitsuba's render op sets
                         # them before it calls this), so the symbolic loop (one kernel) carries them as the
                         # primal's values; memory does not grow with the steps (forward_loop_mode). Single

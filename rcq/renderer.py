@@ -324,7 +324,10 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
         table = caches["table"].get(opts.key("table") + (f", h {grid.voxel_length!r}" if opts.opacity_unit_distance
                                                          else "") + (", levels" if opts.error_target > 0.0 else "")
                                     + ", range {!r} {!r}".format(*table_range(grid)),
-                                    lambda: make_table(grid, opts))
+                                    lambda: make_table(grid, getattr(opts, "_opts", opts)))
+        # (built from the options' own TF: a gradient plan's TF read from attached arrays, _AttachedOptions, would
+        # build it through a symbolic loop that reverse mode cannot differentiate; its lookups carry the TF's
+        # derivative instead, PreintegrationTable.tf_carried)
     source = None
     if opts.physical and scatter is not None:
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
@@ -497,10 +500,6 @@ def _check_differentiable(opts, inputs: dict) -> None:
     if opts.storage_bits and opts.order == "pre":
         raise OptionError(f"a gradient is asked of {asked}, but the pre-classified grid is rounded to "
                           f"storage_bits={opts.storage_bits}: set storage_bits=0")
-    tf_asked = [k for k in TF_ARRAYS if k in inputs]
-    if tf_asked and opts.order == "preintegrated":
-        raise OptionError(f"gradients of {', '.join(tf_asked)} through the pre-integration table are not "
-                          f"supported: use order='post' or 'pre'")
     phong_asked = [k for k in PHONG_ARRAYS if k in inputs]
     if phong_asked and opts.shading != "phong":
         raise OptionError(f"a gradient of {', '.join(phong_asked)} needs shading='phong'")
@@ -1213,7 +1212,7 @@ class VolumeRenderer:
 
     def gradient_plan(self, scene, inputs: dict | None = None, padded_leaf: bool = False,
                       classified=None, reclassified=None,
-                      tangents: dict | None = None) -> MarchPlan:
+                      tangents: dict | None = None, tf_tangents: dict | None = None) -> MarchPlan:
         """The march's pieces with the parameters in ``inputs`` (default: :meth:`gradient_inputs`)
         attached: the lookup gathers from the scene's own tensor, the medium's
         scale, the TF's colours and opacities and the Phong coefficients are
@@ -1238,7 +1237,12 @@ class VolumeRenderer:
         ``tangents`` (forward mode: name -> the tangent set on ``inputs[name]``): single scattering's shadow
         marches read detached values and carry the derivative of sigma_t's data and scale written out
         (:class:`rcq.march.scatter.ShadowTangent`), so that the camera's march stays one symbolic loop
-        (review143: the nested loops otherwise made it an evaluated one, its memory growing with the steps)."""
+        (review143: the nested loops otherwise made it an evaluated one, its memory growing with the steps).
+
+        ``tf_tangents`` (forward mode: the TF arrays' tangents, by name): with ``order='preintegrated'`` the table's
+        lookups carry the derivative by its entries (:meth:`rcq.volume.preintegrate.PreintegrationTable.tf_carried`),
+        along these tangents in forward mode; in reverse mode (None) :meth:`backward` carries the entries'
+        accumulated adjoint to the points (review159)."""
         inputs = self.gradient_inputs(scene) if inputs is None else inputs
         opts = self.gradient_options(scene, inputs)
         grids = self.grids(scene)
@@ -1305,6 +1309,12 @@ class VolumeRenderer:
             # derivative and a held range)
             if plan.table is not None and "sigma_t.data" in inputs:
                 plan = dataclasses.replace(plan, table=self._attached_table(plan.table, grid, inputs["sigma_t.data"]))
+            if plan.table is not None and any(k in inputs for k in TF_ARRAYS):
+                # the TF's colours and opacities through the table's entries (review159; refused before)
+                tf = aopts.tf
+                tt = tf_tangents or {}
+                plan = dataclasses.replace(plan, table=plan.table.tf_carried(
+                    tf._color, tf._alpha, tt.get("tf_points_color"), tt.get("tf_points_alpha")))
         return plan
 
     @staticmethod
@@ -2033,6 +2043,17 @@ class VolumeRenderer:
                 with dr.resume_grad():  # the classified grid's gradient through the classification (by AD)
                     dr.backward_from(dr.sum(rgba.array * replay.tf.grad),
                                      flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+            elif getattr(plan.table, "_tf_delta", None) is not None:  # pre-integrated: the entries' adjoint
+                gc, ga = plan.table.tf_gradient()  # to the TF's points (rcq.volume.preintegrate.tf_adjoint)
+                tf = plan.opts.tf
+                with dr.resume_grad():
+                    loss = dr.zeros(mi.Float, 1)
+                    for key, value, grad in zip(TF_ARRAYS, (tf._color, tf._alpha),
+                                                (mi.Color3f(*gc.T.astype(np.float32)), mi.Float(ga.astype(np.float32))),
+                                                strict=True):
+                        if key in inputs:
+                            loss += dr.sum(dr.sum(value * grad))
+                    dr.backward_from(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             elif replay.tf is not None:
                 tf = plan.opts.tf
                 if rgba is not None and replay.tf.direct is None:  # the classification's adjoint written out

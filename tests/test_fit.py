@@ -108,7 +108,8 @@ def test_fitting_only_colour_leaves_the_opacities_as_the_scene_has_them(target):
     (["demo", "{tgt}", "--poses", "nowhere.json"], "--poses file 'nowhere.json' does not exist"),
     (["demo", "{tgt}", "--start", "1,2,3"], "--start must be 'flat', 'scene' or COLOR,OPACITY (two numbers"),
     # raycast's own refusal, from inside mi.render's differentiable operation, still one line
-    (["demo", "{tgt}", "-D", "order=preintegrated"], "through the pre-integration table are not supported"),
+    # (order=preintegrated was this row's case until review159 made its TF gradients work)
+    (["demo", "{tgt}", "--raycast", "accumulation_bits=8"], "fixed-point compositing rounds every step"),
 ])
 def test_bad_input_is_one_clear_line(target, tmp_path, capsys, args, message):
     folder, tgt = target

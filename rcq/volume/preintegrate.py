@@ -126,6 +126,146 @@ def range_derivatives(tf, lo: float, hi: float, n: int, length_over_h: float, su
     return mi.TensorXf(flat, shape=(n, n, 8)), flat_t
 
 
+def tf_tangents(tf, lo: float, hi: float, n: int, length_over_h: float, d_color, d_alpha, substeps: int = 64,
+                idx=None, color=None, alpha=None):
+    r"""``(dE, d_tau)``: the derivative of a linear TF's table along a direction of its control points' colours
+    ``d_color`` (``mi.Color3f``, K entries) and opacities ``d_alpha`` (``mi.Float``, K), by forward-mode AD of
+    the table's own float32 build (:func:`_build_table_linear`: the same pieces, the TF evaluated from its
+    arrays by :meth:`~rcq.optics.transfer.LinearTF.eval_arrays`, the tangents loop state: memory does not grow
+    with the pieces): ``dE`` the ``mi.Float`` of the entries' (C_r, C_g, C_b, alpha) tangents, 4 per entry,
+    ``d_tau`` their optical depths', 1 per entry (0 where not finite, or where the depth is capped at 1e30: an
+    opaque segment's). ``idx`` (``mi.UInt32``): these entries alone (row-major), in their order; None: all n * n.
+    ``color``, ``alpha``: the arrays the tangents are taken at (default the TF's points, float32).
+
+    The pieces' cuts (the sub-pieces' widths from the points' opacities, :data:`PIECE_DEPTH`) are held: they
+    place the quadrature, not the integral, whose derivative this is to the build's accuracy (2e-5 of the
+    colour, module docstring)."""
+    from rcq.optics.transfer import LinearTF
+
+    if type(tf) is not LinearTF:
+        raise TypeError(f"tf_tangents: a linear TF (got {type(tf).__name__})")
+    pts = tf.points
+    with dr.resume_grad():
+        C = mi.Color3f(*pts[:, 1:4].T.astype(np.float32)) if color is None else mi.Color3f(dr.detach(color))
+        A = mi.Float(pts[:, 4].astype(np.float32)) if alpha is None else mi.Float(dr.detach(alpha))
+        dr.enable_grad(C, A)
+        dr.set_grad(C, d_color)
+        dr.set_grad(A, d_alpha)
+        out, tau = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
+                                       classify=lambda v: tf.eval_arrays(v, C, A), idx=idx)
+        flat = out.array if idx is None else None
+        if idx is not None:
+            Cs, alpha_e = out
+            dr.forward_to(Cs, alpha_e, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+            g = [dr.grad(Cs[0]), dr.grad(Cs[1]), dr.grad(Cs[2]), dr.grad(alpha_e)]
+            flat = dr.zeros(mi.Float, 4 * dr.width(idx))
+            k = dr.arange(mi.UInt32, dr.width(idx))
+            for ch in range(4):
+                dr.scatter(flat, g[ch], 4 * k + ch)
+            gt = dr.grad(tau)
+        else:
+            dr.forward_to(flat, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+            flat, gt = dr.grad(flat), dr.grad(tau)
+        capped = dr.detach(tau) >= 1e30
+    dE = dr.select(dr.isfinite(flat), flat, 0.0)
+    d_tau = dr.select(dr.isfinite(gt) & ~capped, gt, 0.0)
+    dr.eval(dE, d_tau)
+    return dE, d_tau
+
+
+def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=None, substeps: int = 64,
+               color=None, alpha=None, lanes: int = 1 << 21):
+    r"""``(grad_color, grad_alpha)`` (NumPy, (K, 3) and (K,)): the table's adjoint carried to the linear TF's
+    control points, :math:`\partial\mathcal{L}/\partial\theta_p = \sum_e g_e\,\partial E_e/\partial\theta_p
+    + g_{\tau,e}\,\partial\tau_e/\partial\theta_p`, for ``g`` (``mi.Float``, 4 per entry, row-major: the loss's
+    derivative by each entry's (C_r, C_g, C_b, alpha), what a replay accumulated into the table) and ``g_tau``
+    (1 per entry, by its optical depth; None: 0). ``color``, ``alpha``: the arrays the derivative is taken at
+    (default the TF's points, float32).
+
+    The build is a symbolic loop, which Dr.Jit differentiates in forward mode only, so the transpose is taken
+    by directions, each a lane of one forward-mode build (:func:`_build_table_linear`, the same pieces): a lane
+    is an entry e and a point p, with the tangent of p's colour (its three channels at once: the entries'
+    colours are linear in the points' colours, with weights of the opacities alone, the same in each channel)
+    or of its opacity, carried as :math:`\epsilon\,h_p(v)` on the TF's interpolant at each value v the build
+    reads (:math:`h_p` the hat of point p, the interpolation weight :meth:`~rcq.optics.transfer.LinearTF.eval_arrays`
+    gives it; :math:`\epsilon` of value 0 and tangent 1). Only the pairs where the segment's values reach the
+    hat's support :math:`[x_{p-1}, x_{p+1}]` (widened by a point each side) are built, of the entries whose
+    adjoint is not 0 (the segments some ray took): a short segment (smooth data, the table's diagonal) touches
+    2 to 3 points of any TF, so the lanes are a few times the entries taken, not 2 K times. Memory: the
+    build's loop state (and tangents) per lane, at most ``lanes`` lanes at once."""
+    from rcq.optics.transfer import LinearTF
+
+    if type(tf) is not LinearTF:
+        raise TypeError(f"tf_adjoint: a linear TF (got {type(tf).__name__})")
+    pts = tf.points
+    K = pts.shape[0]
+    G = np.array(g, np.float32).reshape(n * n, 4)
+    Gt = None if g_tau is None else np.array(g_tau, np.float32).ravel()
+    used = np.any(G != 0.0, axis=1) if Gt is None else np.any(G != 0.0, axis=1) | (Gt != 0.0)
+    ent = np.flatnonzero(used)
+    grad_c, grad_a = np.zeros((K, 3)), np.zeros(K)
+    if ent.size == 0:
+        return grad_c, grad_a
+    # the points whose hat a segment's values reach (the entries' values as _entries makes them, in float64)
+    step = (hi - lo) / max(n - 1, 1)
+    sf, sb = lo + (ent // n) * step, lo + (ent % n) * step
+    a, b = np.minimum(sf, sb), np.maximum(sf, sb)
+    x = pts[:, 0].astype(np.float32).astype(np.float64)
+    p_lo = np.clip(np.searchsorted(x, a, "left") - 2, 0, K - 1)
+    p_hi = np.clip(np.searchsorted(x, b, "right") + 1, 0, K - 1)
+    count = p_hi - p_lo + 1
+    lane_e = np.repeat(ent, count)
+    lane_p = (np.arange(lane_e.size) - np.repeat(np.cumsum(count) - count, count)) + np.repeat(p_lo, count)
+    # each (entry, point) twice: its colour, then its opacity
+    lane_e, lane_p = np.concatenate([lane_e, lane_e]), np.concatenate([lane_p, lane_p])
+    lane_alpha = np.repeat([False, True], lane_e.size // 2)
+    col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
+    alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
+    for start in range(0, lane_e.size, int(lanes)):
+        sl = slice(start, start + int(lanes))
+        le, lp, la = lane_e[sl], lane_p[sl], lane_alpha[sl]
+        dE, dT = _lane_tangents(tf, lo, hi, n, length_over_h, substeps, le, lp, la, col, alp)
+        w = (G[le] * dE).astype(np.float64)  # (lanes, 4)
+        if Gt is not None:
+            w[:, 3] += Gt[le].astype(np.float64) * dT
+        np.add.at(grad_c, lp[~la], w[~la, :3])
+        np.add.at(grad_a, lp[la], w[la].sum(axis=1))
+    return grad_c, grad_a
+
+
+def _lane_tangents(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, lane_alpha, col, alp):
+    """``(dE (lanes, 4), d_tau (lanes,))`` (NumPy): the entry ``lane_e`` of each lane differentiated along the colour
+    (``lane_alpha`` False) or the opacity of its point ``lane_p`` (:func:`tf_adjoint`), by one forward-mode build."""
+    pts = tf.points
+    with dr.resume_grad():
+        C, A = mi.Color3f(*col.T), mi.Float(alp)
+        dr.enable_grad(C, A)  # (zero tangents: a captured array of another width needs AD, range_derivatives)
+        eps = mi.Float(0.0)
+        dr.enable_grad(eps)
+        dr.set_grad(eps, 1.0)
+        P, is_a = mi.UInt32(lane_p.astype(np.uint32)), mi.Bool(lane_alpha.tolist())
+        X = mi.Float(pts[:, 0].astype(np.float32))
+        dr.enable_grad(X)
+
+        def classify(v):
+            k, k1, t, raw_c, raw_a = tf.lookup_arrays(v, C, A)
+            h = dr.select(k == P, 1.0 - t, 0.0) + dr.select((k1 == P) & (k1 != k), t, 0.0)
+            raw_c = raw_c + dr.select(is_a, 0.0, eps * h)
+            raw_a = raw_a + dr.select(is_a, eps * h, 0.0)
+            return dr.clip(raw_c, 0.0, 1.0), dr.clip(raw_a, 0.0, 1.0)
+
+        (Cs, alpha_e), tau = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
+                                                 classify=classify, idx=mi.UInt32(lane_e.astype(np.uint32)))
+        dr.forward_to(Cs, alpha_e, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+        g = [dr.grad(Cs[0]), dr.grad(Cs[1]), dr.grad(Cs[2]), dr.grad(alpha_e)]
+        gt = dr.grad(tau)
+        capped = dr.detach(tau) >= 1e30
+    g = [dr.select(dr.isfinite(v), v, 0.0) for v in g]
+    gt = dr.select(dr.isfinite(gt) & ~capped, gt, 0.0)
+    dr.eval(g, gt)
+    return np.stack([np.array(v, np.float32) for v in g], axis=1), np.array(gt, np.float64)
+
+
 def _piece_end(u, u_cut, u_brk, u_end):
     r"""The end of the piece that starts at ``u``: the least of the next cut ``u_cut``, the next break ``u_brk``
     and the entry's end ``u_end``, at least ``u``, its derivative that of the end it is, ties taken in the order
@@ -157,7 +297,8 @@ SLIVER_MEAN = 1.0 + 24.0 * math.log(2.0)
 
 
 @dr.syntax
-def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64, wrt=None):
+def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64, wrt=None,
+                        classify=None, idx=None):
     r""":func:`build_table` for a linear TF: each entry's [0, 1] is cut where the value crosses a control point
     (alpha and colour affine between), and each such affine piece into sub-pieces of optical depth at most
     :data:`PIECE_DEPTH` (their width from the piece's largest extinction, the larger of its control points'
@@ -167,9 +308,10 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     :func:`_linear_weights` (4-point Gauss-Legendre of the transmittance, exact in its limit of small depth).
     review66 took 64 uniform cuts per entry (and the small-depth weights of a constant extinction, first
     order where a cut held a steep ramp): 2 to 3.5 times review62's build time."""
-    idx, s_f, s_b = _entries(lo, hi, n, wrt)
+    idx, s_f, s_b = _entries(lo, hi, n, wrt, idx)
+    width_e = dr.width(idx)
     d = s_b - s_f
-    classify = tf.eval
+    classify = tf.eval if classify is None else classify
     x = tf.points[:, 0].astype(np.float32)
     K = len(x)
     X = _const(x, wrt)
@@ -195,9 +337,9 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     u_end = mi.Float(end) * (1.0 / substeps)
     ib = dr.select(d == 0.0, mi.UInt32(K), mi.UInt32(0))  # the next break in ray order (none: a constant entry)
     rising = d > 0.0
-    tau = dr.zeros(mi.Float, n * n)
-    T = dr.full(mi.Float, 1.0, n * n)
-    C = dr.zeros(mi.Color3f, n * n)
+    tau = dr.zeros(mi.Float, width_e)
+    T = dr.full(mi.Float, 1.0, width_e)
+    C = dr.zeros(mi.Color3f, width_e)
     while u < u_end:
         xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
         u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
@@ -227,7 +369,10 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
     tau = mi.Float(dr.minimum(tau, 1e30))
-    return _tensor(idx, n, C, one_minus_exp(tau)), tau
+    # a subset of the entries (tf_adjoint): lane k is entry idx[k]
+    out = (C, one_minus_exp(tau)) if dr.hint(width_e != n * n, mode="scalar") else _tensor(idx, n, C,
+                                                                                         one_minus_exp(tau))
+    return out, tau
 
 
 def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4):
@@ -280,17 +425,18 @@ def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4):
     return W_a, W_b, dr.select(small, x, 1.0), dr.exp(-x)
 
 
-def _entries(lo: float, hi: float, n: int, wrt=None):
+def _entries(lo: float, hi: float, n: int, wrt=None, idx=None):
     """``(idx, s_f, s_b)`` of the table's n x n entries: s_f by row, s_b by column, over [lo, hi]. The data's
     range and the step are opaque values (kernel inputs, not literals): new data (a density fit) or a new f
     (params.update()) reuse the compiled kernel; the same float32 values as literals. ``wrt`` (``"lo"``,
     ``"hi"``): s_f and s_b carry the tangent of that end of the range (their values unchanged: an AD variable
-    of value 0 added)."""
-    idx = dr.arange(mi.UInt32, n * n)
+    of value 0 added); ``"tf"``: no tangent (the TF's arrays carry it, :func:`tf_tangents`). ``idx``: these
+    entries alone (``mi.UInt32``, row-major), in place of all n * n."""
+    idx = dr.arange(mi.UInt32, n * n) if idx is None else idx
     i, j = idx // n, idx % n
     step = dr.opaque(mi.Float, (hi - lo) / max(n - 1, 1))
     lo_f = dr.opaque(mi.Float, lo)
-    if wrt is not None:
+    if wrt is not None and wrt != "tf":
         if wrt not in ("lo", "hi"):
             raise ValueError(f"wrt must be 'lo' or 'hi' (got {wrt!r})")
         d_lo, d_hi = mi.Float(0.0), mi.Float(0.0)
@@ -495,6 +641,44 @@ OPAQUE_SWITCH = 0.5
 OPAQUE_TAU = math.log(2.0)
 
 
+def _corner_indices(p, nx: int, ny: int):
+    """The four texel indices (row-major, ``ny`` rows of ``nx``) and bilinear weights of the texture position
+    ``p`` (detached), as a clamped bilinear texture reads them: (x0, y0), (x1, y0), (x0, y1), (x1, y1)."""
+    fx, fy = dr.fma(p.x, float(nx), -0.5), dr.fma(p.y, float(ny), -0.5)
+    x0f, y0f = dr.floor(fx), dr.floor(fy)
+    wx, wy = fx - x0f, fy - y0f
+    x0 = mi.Int32(x0f)
+    y0 = mi.Int32(y0f)
+    cx = [mi.UInt32(dr.clip(x0 + k, 0, nx - 1)) for k in (0, 1)]
+    cy = [mi.UInt32(dr.clip(y0 + k, 0, ny - 1)) for k in (0, 1)]
+    idx = (cy[0] * nx + cx[0], cy[0] * nx + cx[1], cy[1] * nx + cx[0], cy[1] * nx + cx[1])
+    W = ((1.0 - wx) * (1.0 - wy), wx * (1.0 - wy), (1.0 - wx) * wy, wx * wy)
+    return idx, W
+
+
+def _add_tf_delta(Z, p, nx: int, ny: int, rgba):
+    """``rgba`` plus the bilinear lookup of ``Z`` (4 per entry, value 0: the same bits) at the position ``p``,
+    its weights detached: the lookup's derivative by the table's entries (:meth:`PreintegrationTable.tf_carried`;
+    reverse mode gathers the adjoint into Z's gradient, forward mode reads Z's tangent)."""
+    idx, W = _corner_indices(dr.detach(p), nx, ny)
+    out = list(rgba)
+    for k in range(4):
+        z = dr.gather(mi.Vector4f, Z, idx[k])
+        for ch in range(4):
+            out[ch] = out[ch] + W[k] * z[ch]
+    return out
+
+
+def _tf_levels_tangent(tf, lo, hi, n, lengths, substeps, color, alpha, d_color, d_alpha, depth: bool):
+    """``(dE, d_tau)`` of the tables of these lengths, stacked (:func:`tf_tangents` of each)."""
+    dEs, dTs = [], []
+    for length in lengths:
+        dE, dT = tf_tangents(tf, lo, hi, n, length, d_color, d_alpha, substeps, color=color, alpha=alpha)
+        dEs.append(np.array(dE, np.float32))
+        dTs.append(np.array(dT, np.float32))
+    return mi.Float(np.concatenate(dEs)), (mi.Float(np.concatenate(dTs)) if depth else None)
+
+
 class PreintegrationTable:
     r"""The table and its bilinear lookup.
 
@@ -527,6 +711,8 @@ class PreintegrationTable:
         #: gradients (:meth:`attached`): whether the lookups carry derivatives, and of the range's ends
         self._attached, self._ends = False, None
         self._derivatives = None
+        #: the TF's gradients (:meth:`tf_carried`): (Z, Z_tau), zero-valued AD arrays of the entries
+        self._tf_delta = None
         tensor, tau = build_tables(tf, self.lo, self.hi, self.n, float(length_over_h), substeps)
         dr.eval(tensor, tau)
         self.texture = mi.Texture2f(tensor, use_accel=False, filter_mode=dr.FilterMode.Linear,
@@ -579,6 +765,9 @@ class PreintegrationTable:
             r, g, b, alpha = self._attached_rgba(s_f, s_b)
         else:
             r, g, b, alpha = self.texture.eval(self._position(s_f, s_b))
+        if self._tf_delta is not None:
+            r, g, b, alpha = _add_tf_delta(self._tf_delta[0], self._position(s_f, s_b), self.n, self.n,
+                                           (r, g, b, alpha))
         inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
         return mi.Color3f(r * inv, g * inv, b * inv), alpha
 
@@ -594,6 +783,59 @@ class PreintegrationTable:
         if out._ends is not None:
             out._derivatives = self.range_derivative_textures()
         return out
+
+    def _tf_lengths(self):
+        return [self.length_over_h]
+
+    def tf_carried(self, color, alpha, d_color=None, d_alpha=None):
+        r"""This table (its textures shared) with lookups that carry the derivative by its entries, for gradients
+        of a linear TF's control-point colours ``color`` and opacities ``alpha`` (the traversed arrays, at whose
+        values the table was built): each lookup adds the bilinear lookup, at its own weights, of ``Z`` (4 per
+        entry) and each depth read (:meth:`partial_depth`) the share of ``Z_tau`` (1 per entry) its log-sum-exp
+        gives each corner, both of value 0 (the same bits). Reverse mode: a replay gathers the adjoint of every
+        entry into their gradients, which :meth:`tf_gradient` carries to the points (:func:`tf_adjoint`).
+        Forward mode (``d_color``, ``d_alpha``: the arrays' tangents): Z's tangent is the entries' derivative
+        along them (:func:`tf_tangents`, one forward-mode build per table). Memory: 4 floats per entry (5 with
+        depths) for Z and as many for its gradient or tangent, a table's size, whatever the number of points."""
+        import copy
+
+        out = copy.copy(self)
+        rows = self.n * len(self._tf_lengths())
+        with dr.resume_grad():
+            Z = dr.zeros(mi.Float, rows * self.n * 4)
+            Zt = dr.zeros(mi.Float, rows * self.n) if self.depth is not None else None
+            dr.enable_grad(Z)
+            if Zt is not None:
+                dr.enable_grad(Zt)
+            if d_color is not None or d_alpha is not None:
+                K = self.tf.points.shape[0]
+                dc = dr.zeros(mi.Color3f, K) if d_color is None else mi.Color3f(dr.detach(d_color))
+                da = dr.zeros(mi.Float, K) if d_alpha is None else mi.Float(dr.detach(d_alpha))
+                dE, dT = _tf_levels_tangent(self.tf, self.lo, self.hi, self.n, self._tf_lengths(), self.substeps,
+                                            color, alpha, dc, da, Zt is not None)
+                dr.set_grad(Z, dE)
+                if Zt is not None:
+                    dr.set_grad(Zt, dT)
+        out._tf_delta = (Z, Zt, color, alpha)
+        return out
+
+    def tf_gradient(self):
+        """``(grad_color (K, 3), grad_alpha (K,))`` (NumPy): what the replay accumulated into the entries
+        (:meth:`tf_carried`) carried to the TF's points, summed over the tables (:func:`tf_adjoint`)."""
+        Z, Zt, color, alpha = self._tf_delta
+        with dr.resume_grad():
+            g = np.array(dr.grad(Z), np.float32)
+            gt = None if Zt is None else np.array(dr.grad(Zt), np.float32)
+        K = self.tf.points.shape[0]
+        gc, ga = np.zeros((K, 3)), np.zeros(K)
+        block, block_t = self.n * self.n * 4, self.n * self.n
+        for k, length in enumerate(self._tf_lengths()):
+            c, a = tf_adjoint(self.tf, self.lo, self.hi, self.n, length, mi.Float(g[k * block:(k + 1) * block]),
+                              None if gt is None else mi.Float(gt[k * block_t:(k + 1) * block_t]), self.substeps,
+                              color=color, alpha=alpha)
+            gc += c
+            ga += a
+        return gc, ga
 
     def range_derivative_textures(self):
         """``(D, D_tau)``: textures of :func:`range_derivatives` (8 channels, bilinear as the table; 2 channels,
@@ -669,7 +911,8 @@ class PreintegrationTable:
         ends = None if not self._attached or self._ends is None else self._end_offsets(s_f)
         p = self._position(s_f, s_b, ends)
         return _depth_lookup(self.depth, None if ends is None else self._derivatives[1], p, self._attached, ends,
-                             float(self.n), float(self.n), lambda p: (*self._cell(p), None))
+                             float(self.n), float(self.n), lambda p: (*self._cell(p), None),
+                             None if self._tf_delta is None else self._tf_delta[1])
 
 
 def _rgba_lookup(tex, dtex, p, ends, cell):
@@ -695,7 +938,7 @@ def _rgba_lookup(tex, dtex, p, ends, cell):
     return out
 
 
-def _depth_lookup(depth, dtex, p, attached: bool, ends, nx: float, ny: float, cell):
+def _depth_lookup(depth, dtex, p, attached: bool, ends, nx: float, ny: float, cell, tf_delta=None):
     r""":math:`-\ln(1 - \alpha)` of the bilinear lookup at the table position ``p`` of the depth texture
     ``depth`` (``nx`` by ``ny`` texels), from its entries' depths by a log-sum-exp
     (:meth:`PreintegrationTable._depth`, and :meth:`LeveledTable._depth` in a level's rows). Attached: the
@@ -715,6 +958,12 @@ def _depth_lookup(depth, dtex, p, attached: bool, ends, nx: float, ny: float, ce
     for w_k, t_k in zip(W, t, strict=True):
         S += dr.select(w_k > 0.0, w_k * dr.exp(m - t_k), 0.0)
     out = m - dr.log(S)
+    if tf_delta is not None:  # the derivative by the entries' depths (tf_carried): W_k e^{m - tau_k} / S each
+        idx, _ = _corner_indices(dr.detach(pd), int(nx), int(ny))
+        inv = dr.rcp(S)
+        for w_k, t_k, i_k in zip(W, t, idx, strict=True):
+            we = dr.detach(dr.select(w_k > 0.0, w_k * dr.exp(m - t_k), 0.0) * inv)
+            out = out + we * dr.gather(mi.Float, tf_delta, i_k)
     if not attached:
         return out
     # (a corner of weight 0 enters the slope at most as e^0: its one-sided derivative where p lies on its edge)
@@ -796,8 +1045,10 @@ class LeveledTable:
         self.levels = [PreintegrationTable(tf, lo, hi, n, length_over_h * 2.0 ** -k, substeps) for k in range(count)]
         self.count, self.n, self.lo, self.hi = int(count), int(n), float(lo), float(hi)
         self.tf, self.substeps = tf, int(substeps)
-        #: gradients (:meth:`attached`), as PreintegrationTable's
+        #: gradients (:meth:`attached`, :meth:`tf_carried`), as PreintegrationTable's
         self._attached, self._ends, self._derivatives = False, None, None
+        self._tf_delta = None
+        self.length_over_h = float(length_over_h)
         base = self.levels[0]
         self.texture = base.texture  # the skipping flags' (rcq.march.skip._zero_corner)
         stack = np.concatenate([np.asarray(t.texture.tensor(), np.float32) for t in self.levels], axis=0)
@@ -843,6 +1094,17 @@ class LeveledTable:
         level's entries' derivatives (:meth:`range_derivative_textures`). Before, the stack's lookup took
         Dr.Jit's texture derivative (the four-corner sum) and held the range."""
         return PreintegrationTable.attached(self, lo_src, hi_src)
+
+    def _tf_lengths(self):
+        return [t.length_over_h for t in self.levels]
+
+    def tf_carried(self, color, alpha, d_color=None, d_alpha=None) -> "LeveledTable":
+        """:meth:`PreintegrationTable.tf_carried` of every level (Z over the stack's rows)."""
+        return PreintegrationTable.tf_carried(self, color, alpha, d_color, d_alpha)
+
+    def tf_gradient(self):
+        """:meth:`PreintegrationTable.tf_gradient`, summed over the levels."""
+        return PreintegrationTable.tf_gradient(self)
 
     def range_derivative_textures(self):
         """``(D, D_tau)``: :meth:`PreintegrationTable.range_derivative_textures` of every level, stacked along
@@ -894,6 +1156,9 @@ class LeveledTable:
                     r, g, b, alpha = table._attached_rgba(s_f, s_b, level)
                 else:
                     r, g, b, alpha = table.stack.eval(table._position(s_f, s_b, level))
+                if table._tf_delta is not None:
+                    r, g, b, alpha = _add_tf_delta(table._tf_delta[0], table._position(s_f, s_b, level), table.n,
+                                                   table.n * table.count, (r, g, b, alpha))
                 inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
                 return mi.Color3f(r * inv, g * inv, b * inv), alpha
 
@@ -914,7 +1179,8 @@ class LeveledTable:
         ends = None if not self._attached or self._ends is None else self._end_offsets(s_f)
         p = self._position(s_f, s_b, level, ends)
         return _depth_lookup(self.depth, None if ends is None else self._derivatives[1], p, self._attached, ends,
-                             float(self.n), float(self.n * self.count), lambda p: self._cell(p, level))
+                             float(self.n), float(self.n * self.count), lambda p: self._cell(p, level),
+                             None if self._tf_delta is None else self._tf_delta[1])
 
 
 def level_count(samples_per_voxel: float, f_max: float = 64.0) -> int:

@@ -1,0 +1,194 @@
+r"""review159: gradients of a linear TF's control-point colours and opacities with ``order="preintegrated"``.
+
+Before, ``mi.render(scene, params=params)`` with ``integrator.tf_points_color`` or ``tf_points_alpha`` enabled
+and ``order="preintegrated"`` raised OptionError ("gradients of ... through the pre-integration table are not
+supported: use order='post' or 'pre'"). Now the table's lookups carry the derivative by its entries (a
+zero-valued AD array of the table's size, :meth:`rcq.volume.preintegrate.PreintegrationTable.tf_carried`): the
+replay accumulates the loss's derivative by each entry, and :func:`rcq.volume.preintegrate.tf_adjoint` carries
+it to the points by forward-mode AD of the table's own float32 build, one lane per (entry, point) pair whose
+segment reaches the point's hat; forward mode sets the entries' tangent from the points' tangents
+(:func:`~rcq.volume.preintegrate.tf_tangents`).
+
+The reference: central differences of :func:`rcq.march.march_ref.march_ref` (float64; its pre-integration,
+``preintegral_ref``, and bilinear lookup share no code with the kernel's table), as ``tests/test_gradients.py``.
+Tolerance ``|g - fd| <= 2e-4 max|fd|`` (test_gradients' TOL): the twin's entries agree with the float32 table to
+2e-5 of the colour (rcq.volume.preintegrate's docstring) and the derivative of the build is that of a quadrature
+whose cuts are held, so its error is of that order per unit of a parameter; the gradient's float32 sums add a few
+1e-6 (test_gradients). The loss is smooth in the TF's values here (each entry is a smooth function of them and
+the lookup is linear in the entries), so central differences with h = 1e-4 err by :math:`h^2 f'''/6`, about
+1e-8 of these losses' scale. Measured: 4e-8 to 3e-7 of max|fd| (``-s`` prints them).
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from tests.test_gradients import PTS, _fd, _rays, _reverse, _scene, _twin_loss
+
+TOL = 2e-4
+# opacity 0 at the first point and 1 at the second: the hard cases
+HARD = "0 0.1 0.2 0.9 0; 0.35 0.9 0.4 0.1 1; 0.7 0.3 0.8 0.5 0.25; 1 0.95 0.9 0.2 0.9"
+
+CASES = [
+    {"tf": "linear", "tf_points": PTS, "order": "preintegrated"},
+    {"tf": "linear", "tf_points": PTS, "order": "preintegrated", "samples_per_voxel": 0.5,
+     "preintegration_table": 64},
+    {"tf": "linear", "tf_points": PTS, "order": "preintegrated", "samples_per_voxel": 3.0,
+     "preintegration_table": 32},
+]
+
+
+def _ends_exact(data):
+    """The data with a voxel at exactly 0 and one at exactly 1: the table's range [0, 1] ends on the TF's first and
+    last control points (x = 0 and 1), so its first and last rows and columns are entries at a control point."""
+    data = data.copy()
+    data[0, 0, 0], data[-1, -1, -1] = 0.0, 1.0
+    return data
+
+
+@pytest.mark.parametrize("integrator", CASES, ids=["f1", "f0.5-n64", "f3-n32"])
+def test_reverse_tf_gradients_match_central_differences_of_the_twin(rng, integrator):
+    """A user asks the gradient of the TF's colours and opacities with order='preintegrated' (renderer.backward,
+    as render_backward runs it). Before: OptionError. Now: within 2e-4 of max|fd| of the float64 twin's central
+    differences (measured 4e-8 to 3e-7)."""
+    data = _ends_exact(np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32))
+    o, d = _rays(rng, 48)
+    dL = rng.uniform(0, 1, (48, 3))
+    for kind in ("tf_points_color", "tf_points_alpha"):
+        scene, _ = _scene(rng, integrator, data=data)
+        g = _reverse(scene, f"integrator.{kind}", o, d, dL)
+        fd = _fd(scene, kind, o, d, dL, h=1e-4)
+        g = g.reshape(fd.shape)
+        err = np.abs(g - fd).max() / np.abs(fd).max()
+        print(f"{integrator.get('samples_per_voxel', 1)} {kind}: max|g - fd| / max|fd| = {err:.2e} "
+              f"(max|fd| {np.abs(fd).max():.3g})")
+        assert np.abs(fd).max() > 1e-2
+        assert err < TOL, kind
+
+
+def test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng):
+    """Hard cases: a control point of opacity 0 (the first, at the data's minimum 0) and one of opacity 1. Each
+    colour and the opacities strictly inside (0, 1) against central differences of the twin (2e-4 of max|fd|);
+    the opacity 0 against the twin's forward difference from above (the side the TF's opacities can take; h =
+    1e-6, its truncation h f''/2 about 1e-5 of the scale), within 1e-3 of max|fd|; the opacity 1's gradient is
+    finite (its one-sided derivative holds segments of infinite optical depth)."""
+    data = _ends_exact(np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32))
+    integrator = {"tf": "linear", "tf_points": HARD, "order": "preintegrated"}
+    o, d = _rays(rng, 48)
+    dL = rng.uniform(0, 1, (48, 3))
+    scene, _ = _scene(rng, integrator, data=data)
+    gc = _reverse(scene, "integrator.tf_points_color", o, d, dL)
+    fd = _fd(scene, "tf_points_color", o, d, dL, h=1e-4)
+    gc = gc.reshape(fd.shape)
+    assert np.abs(gc - fd).max() < TOL * np.abs(fd).max()
+    scene, _ = _scene(rng, integrator, data=data)
+    ga = _reverse(scene, "integrator.tf_points_alpha", o, d, dL).ravel()
+    R = scene.integrator().renderer
+    grid, opts = R.grid(scene), R.options
+    a0 = opts.tf.points[:, 4].copy()
+
+    def loss(a):
+        return _twin_loss(scene, o, d, dL, grid, opts.with_traversed({"tf_points_alpha": a}))
+
+    scale = []
+    for k in (2, 3):  # inside (0, 1): central
+        h = 1e-4
+        p, m = a0.copy(), a0.copy()
+        p[k] += h
+        m[k] -= h
+        fd_k = (loss(p) - loss(m)) / (2 * h)
+        scale.append(abs(fd_k))
+        print(f"alpha[{k}] = {a0[k]}: g {ga[k]:.7g} fd {fd_k:.7g}")
+        assert abs(ga[k] - fd_k) < TOL * max(scale)
+    h = 1e-6
+    p = a0.copy()
+    p[0] += h
+    fd_0 = (loss(p) - loss(a0)) / h
+    print(f"alpha[0] = 0: g {ga[0]:.7g} forward difference {fd_0:.7g}")
+    assert abs(fd_0) > 1e-3  # the point's opacity matters
+    assert abs(ga[0] - fd_0) < 1e-3 * max(scale + [abs(fd_0)])
+    assert np.isfinite(ga[1])
+
+
+@pytest.mark.parametrize("integrator", [
+    {"tf": "linear", "tf_points": PTS, "order": "preintegrated", "jitter": True, "opacity_aov": True},
+    {"tf": "linear", "tf_points": PTS, "order": "preintegrated", "error_target": 0.01},
+    {"tf": "linear", "tf_points": HARD, "order": "preintegrated"},
+], ids=["jitter-aov", "error_target", "hard"])
+def test_forward_mode_through_mi_render_agrees_with_reverse_mode(rng, integrator):
+    """dr.forward_to through mi.render (the entries' tangent from a forward-mode build, tf_tangents, read through
+    the same lookups) against dr.backward through it (the replay and tf_adjoint): <w, J v> = <J^T w, v> for the
+    colours and the opacities, within 1e-5 of sum |g v| (measured 1e-9 to 8e-7); with error_target the tables of
+    every level (LeveledTable). Before: OptionError in both."""
+    for kind in ("tf_points_color", "tf_points_alpha"):
+        key = f"integrator.{kind}"
+        scene, _ = _scene(np.random.default_rng(3), integrator)
+        params = mi.traverse(scene)
+        dr.enable_grad(params[key])
+        params.update()
+        img = mi.render(scene, params=params, seed=4)
+        w = rng.uniform(0, 1, img.shape).astype(np.float32)
+        dr.backward(dr.sum(img * mi.TensorXf(w)))
+        g = np.array(dr.grad(params[key]), dtype=np.float64)
+        scene, _ = _scene(np.random.default_rng(3), integrator)
+        params = mi.traverse(scene)
+        v = rng.normal(size=g.shape).astype(np.float32)
+        dr.enable_grad(params[key])
+        params.update()
+        dr.set_grad(params[key], mi.Color3f(*v) if kind == "tf_points_color" else mi.Float(v))
+        img = mi.render(scene, params=params, seed=4)
+        dr.forward_to(img)
+        fwd = float(np.sum(np.array(dr.grad(img), dtype=np.float64) * w))
+        rev = float(np.sum(g * v))
+        print(f"{kind}: forward {fwd:.8g} reverse {rev:.8g}")
+        assert abs(rev) > 1e-3
+        assert abs(fwd - rev) < 1e-5 * np.sum(np.abs(g * v))
+
+
+def test_the_table_adjoint_equals_the_tangents_dotted_and_misses_no_point(rng):
+    """tf_adjoint (lanes only where a segment reaches a point's hat) against the full tangent tables of
+    tf_tangents, one per point, dotted with the same adjoint over every entry: equal to float32 rounding (1e-5 of
+    the largest), on a 9-point TF, every entry's adjoint random: a lane left out would drop a share."""
+    from rcq.optics.transfer import LinearTF
+    from rcq.volume.preintegrate import tf_adjoint, tf_tangents
+
+    K, n, length = 9, 24, 1.7
+    x = np.r_[0.0, np.sort(rng.uniform(0.05, 0.95, K - 2)), 1.0]
+    tf = LinearTF(np.c_[x, rng.uniform(0, 1, (K, 3)), rng.uniform(0, 0.8, K)])
+    g = rng.normal(size=n * n * 4).astype(np.float32)
+    gt = rng.normal(size=n * n).astype(np.float32)
+    gc, ga = tf_adjoint(tf, 0.0, 1.0, n, length, mi.Float(g), mi.Float(gt))
+    G = g.reshape(-1, 4).astype(np.float64)
+    for p in range(K):
+        dc, da = np.zeros((K, 3), np.float32), np.zeros(K, np.float32)
+        dc[p] = 1.0
+        dE, _ = tf_tangents(tf, 0.0, 1.0, n, length, mi.Color3f(*dc.T), mi.Float(da))
+        ref = (G[:, :3] * np.array(dE).reshape(-1, 4)[:, :3]).sum(axis=0)
+        assert np.abs(gc[p] - ref).max() <= 1e-5 * max(1.0, np.abs(ref).max())
+        dc[p], da[p] = 0.0, 1.0
+        dE, dT = tf_tangents(tf, 0.0, 1.0, n, length, mi.Color3f(*dc.T), mi.Float(da))
+        ref = (G * np.array(dE).reshape(-1, 4)).sum() + (gt * np.array(dT)).sum()
+        assert abs(ga[p] - ref) <= 1e-5 * max(1.0, abs(ref))
+
+
+def test_rcq_fit_takes_order_preintegrated(tmp_path, capsys):
+    """`rcq fit demo target.exr -D order=preintegrated` (TF reconstruction through the pre-integration table).
+    Before: exit 2, "gradients of tf_points_color, tf_points_alpha through the pre-integration table are not
+    supported". Now it fits: from the flat start, 20 steps take the image loss below a third of the first."""
+    import json
+
+    from rcq import cli
+
+    res = ["-D", "res=24", "-D", "order=preintegrated"]
+    tgt = tmp_path / "target.exr"
+    assert cli.main(["render", "demo", "-o", str(tgt), *res, "--spp", "4", "-q"]) == 0
+    out = tmp_path / "out"
+    rc = cli.main(["fit", "demo", str(tgt), "-o", str(out), *res, "--iterations", "20", "--lr", "0.05",
+                   "--spp", "4", "-q"])
+    assert rc == 0, capsys.readouterr().err
+    loss = json.loads((out / "fit.json").read_text(encoding="utf-8"))["loss"]
+    print(f"loss {loss[0]:.4g} -> {loss[-1]:.4g}")
+    assert loss[-1] < loss[0] / 3
