@@ -32,8 +32,14 @@ TOL = 2e-4
 # opacity 0 at the first point and 1 at the second: the hard cases
 HARD = "0 0.1 0.2 0.9 0; 0.35 0.9 0.4 0.1 1; 0.7 0.3 0.8 0.5 0.25; 1 0.95 0.9 0.2 0.9"
 
+# a red of 1 at two neighbouring points, rising to it from 0.1: the build extrapolates a piece's end colour from
+# its quarter points and clips it to [0, 1], and a 1 that rounded above it lost its derivative by AD (review159's
+# first version: the MNI TF's red at x = 0.7 was 0.7 % low); built with the hat as the colour now
+RED1 = "0 0.1 0.2 0.9 0.05; 0.35 1 0.4 0.1 0.5; 0.7 1 0.8 0.5 0.25; 1 0.95 0.9 0.2 0.9"
+
 CASES = [
     {"tf": "linear", "tf_points": PTS, "order": "preintegrated"},
+    {"tf": "linear", "tf_points": RED1, "order": "preintegrated"},
     {"tf": "linear", "tf_points": PTS, "order": "preintegrated", "samples_per_voxel": 0.5,
      "preintegration_table": 64},
     {"tf": "linear", "tf_points": PTS, "order": "preintegrated", "samples_per_voxel": 3.0,
@@ -49,7 +55,23 @@ def _ends_exact(data):
     return data
 
 
-@pytest.mark.parametrize("integrator", CASES, ids=["f1", "f0.5-n64", "f3-n32"])
+def _backward_colour(scene, o, d, dL, h=1e-3):
+    """Backward differences of the twin's loss in each colour (a colour of 1 cannot be raised): the loss is linear in
+    the colours where none is clipped (the pre-integral's colour is, and the lookup is linear in the entries), so
+    they are exact to float64 rounding, about 1e-16 |L| / h."""
+    R = scene.integrator().renderer
+    grid, opts = R.grid(scene), R.options
+    x0 = opts.tf.points[:, 1:4].T.astype(np.float64)  # (3, K), as the Color3f array reads
+    base = _twin_loss(scene, o, d, dL, grid, opts.with_traversed({"tf_points_color": x0.T}))
+    out = np.zeros_like(x0)
+    for idx in np.ndindex(x0.shape):
+        m = x0.copy()
+        m[idx] -= h
+        out[idx] = (base - _twin_loss(scene, o, d, dL, grid, opts.with_traversed({"tf_points_color": m.T}))) / h
+    return out
+
+
+@pytest.mark.parametrize("integrator", CASES, ids=["f1", "red1", "f0.5-n64", "f3-n32"])
 def test_reverse_tf_gradients_match_central_differences_of_the_twin(rng, integrator):
     """A user asks the gradient of the TF's colours and opacities with order='preintegrated' (renderer.backward,
     as render_backward runs it). Before: OptionError. Now: within 2e-4 of max|fd| of the float64 twin's central
@@ -60,7 +82,10 @@ def test_reverse_tf_gradients_match_central_differences_of_the_twin(rng, integra
     for kind in ("tf_points_color", "tf_points_alpha"):
         scene, _ = _scene(rng, integrator, data=data)
         g = _reverse(scene, f"integrator.{kind}", o, d, dL)
-        fd = _fd(scene, kind, o, d, dL, h=1e-4)
+        if kind == "tf_points_color" and integrator["tf_points"] == RED1:
+            fd = _backward_colour(scene, o, d, dL)
+        else:
+            fd = _fd(scene, kind, o, d, dL, h=1e-4)
         g = g.reshape(fd.shape)
         err = np.abs(g - fd).max() / np.abs(fd).max()
         print(f"{integrator.get('samples_per_voxel', 1)} {kind}: max|g - fd| / max|fd| = {err:.2e} "

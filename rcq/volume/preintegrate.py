@@ -129,48 +129,68 @@ def range_derivatives(tf, lo: float, hi: float, n: int, length_over_h: float, su
 def tf_tangents(tf, lo: float, hi: float, n: int, length_over_h: float, d_color, d_alpha, substeps: int = 64,
                 idx=None, color=None, alpha=None):
     r"""``(dE, d_tau)``: the derivative of a linear TF's table along a direction of its control points' colours
-    ``d_color`` (``mi.Color3f``, K entries) and opacities ``d_alpha`` (``mi.Float``, K), by forward-mode AD of
-    the table's own float32 build (:func:`_build_table_linear`: the same pieces, the TF evaluated from its
-    arrays by :meth:`~rcq.optics.transfer.LinearTF.eval_arrays`, the tangents loop state: memory does not grow
-    with the pieces): ``dE`` the ``mi.Float`` of the entries' (C_r, C_g, C_b, alpha) tangents, 4 per entry,
-    ``d_tau`` their optical depths', 1 per entry (0 where not finite, or where the depth is capped at 1e30: an
-    opaque segment's). ``idx`` (``mi.UInt32``): these entries alone (row-major), in their order; None: all n * n.
-    ``color``, ``alpha``: the arrays the tangents are taken at (default the TF's points, float32).
+    ``d_color`` (``mi.Color3f``, K entries) and opacities ``d_alpha`` (``mi.Float``, K), from the table's own
+    float32 build (:func:`_build_table_linear`: the same pieces): ``dE`` the ``mi.Float`` of the entries'
+    (C_r, C_g, C_b, alpha) tangents, 4 per entry, ``d_tau`` their optical depths', 1 per entry (0 where not
+    finite, or where the depth is capped at 1e30: an opaque segment's). ``idx`` (``mi.UInt32``): these entries
+    alone (row-major), in their order; None: all n * n. ``color``, ``alpha``: the arrays the tangents are taken
+    at (default the TF's points, float32).
 
-    The pieces' cuts (the sub-pieces' widths from the points' opacities, :data:`PIECE_DEPTH`) are held: they
-    place the quadrature, not the integral, whose derivative this is to the build's accuracy (2e-5 of the
-    colour, module docstring)."""
+    Two builds: the colours' share is the build with the tangents' interpolant as the TF's colour (the entries
+    are linear in the colours; 0 where the TF's own colour is clipped below, the side Dr.Jit's clip takes), no
+    AD and no clip of the piece's end colours (they are a derivative: the build is linear in them); the
+    opacities' by forward-mode AD of the build with the tangent :math:`\epsilon\,\dotlpha(v)` on the
+    opacity's interpolant (:math:`\epsilon` of value 0 and tangent 1; the tangents loop state: memory does not
+    grow with the pieces). (AD of the colours through the build's extrapolation of a piece's end colour,
+    clipped to [0, 1], lost the derivative where a colour of 1 rounded above it.) The pieces' cuts (the
+    sub-pieces' widths from the points' opacities, :data:`PIECE_DEPTH`) are held: they place the quadrature, not
+    the integral, whose derivative this is to the build's accuracy (2e-5 of the colour, module docstring)."""
     from rcq.optics.transfer import LinearTF
 
     if type(tf) is not LinearTF:
         raise TypeError(f"tf_tangents: a linear TF (got {type(tf).__name__})")
     pts = tf.points
+    idx = dr.arange(mi.UInt32, n * n) if idx is None else mi.UInt32(idx)
+    w = dr.width(idx)
+    C0 = mi.Color3f(*pts[:, 1:4].T.astype(np.float32)) if color is None else mi.Color3f(dr.detach(color))
+    A0 = mi.Float(pts[:, 4].astype(np.float32)) if alpha is None else mi.Float(dr.detach(alpha))
+    dC0, dA0 = mi.Color3f(dr.detach(d_color)), mi.Float(dr.detach(d_alpha))
+    with dr.suspend_grad():
+        def classify_colour(v):
+            *_, raw_c, raw_a = tf.lookup_arrays(v, C0, A0)
+            *_, t_c, _ = tf.lookup_arrays(v, dC0, dA0)
+            inside = [(raw_c[ch] > 0.0) & (raw_c[ch] <= 1.0) for ch in range(3)]
+            return mi.Color3f(*[dr.select(inside[ch], t_c[ch], 0.0) for ch in range(3)]), dr.clip(raw_a, 0.0, 1.0)
+
+        (Cc, _), _ = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf", classify=classify_colour,
+                                         idx=idx, by_lane=True, clip_colour=False)
+        dr.eval(Cc)
     with dr.resume_grad():
-        C = mi.Color3f(*pts[:, 1:4].T.astype(np.float32)) if color is None else mi.Color3f(dr.detach(color))
-        A = mi.Float(pts[:, 4].astype(np.float32)) if alpha is None else mi.Float(dr.detach(alpha))
-        dr.enable_grad(C, A)
-        dr.set_grad(C, d_color)
-        dr.set_grad(A, d_alpha)
-        out, tau = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
-                                       classify=lambda v: tf.eval_arrays(v, C, A), idx=idx)
-        flat = out.array if idx is None else None
-        if idx is not None:
-            Cs, alpha_e = out
-            dr.forward_to(Cs, alpha_e, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
-            g = [dr.grad(Cs[0]), dr.grad(Cs[1]), dr.grad(Cs[2]), dr.grad(alpha_e)]
-            flat = dr.zeros(mi.Float, 4 * dr.width(idx))
-            k = dr.arange(mi.UInt32, dr.width(idx))
-            for ch in range(4):
-                dr.scatter(flat, g[ch], 4 * k + ch)
-            gt = dr.grad(tau)
-        else:
-            dr.forward_to(flat, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
-            flat, gt = dr.grad(flat), dr.grad(tau)
+        C, A = mi.Color3f(C0), mi.Float(A0)
+        dr.enable_grad(C, A)  # (zero tangents: a captured array of another width needs AD, range_derivatives)
+        eps = mi.Float(0.0)
+        dr.enable_grad(eps)
+        dr.set_grad(eps, 1.0)
+
+        def classify_alpha(v):
+            *_, raw_c, raw_a = tf.lookup_arrays(v, C, A)
+            *_, t_a = tf.lookup_arrays(v, dC0, dA0)
+            return dr.clip(raw_c, 0.0, 1.0), dr.clip(raw_a + eps * t_a, 0.0, 1.0)
+
+        (Cs, alpha_e), tau = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
+                                                 classify=classify_alpha, idx=idx, by_lane=True)
+        dr.forward_to(Cs, alpha_e, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+        g = [dr.grad(Cs[0]), dr.grad(Cs[1]), dr.grad(Cs[2]), dr.grad(alpha_e)]
+        gt = dr.grad(tau)
         capped = dr.detach(tau) >= 1e30
-    dE = dr.select(dr.isfinite(flat), flat, 0.0)
+    g = [dr.select(dr.isfinite(v), v, 0.0) for v in g]
+    flat = dr.zeros(mi.Float, 4 * w)
+    k = dr.arange(mi.UInt32, w)
+    for ch in range(4):
+        dr.scatter(flat, g[ch] + (Cc[ch] if ch < 3 else 0.0), 4 * k + ch)
     d_tau = dr.select(dr.isfinite(gt) & ~capped, gt, 0.0)
-    dr.eval(dE, d_tau)
-    return dE, d_tau
+    dr.eval(flat, d_tau)
+    return flat, d_tau
 
 
 def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=None, substeps: int = 64,
@@ -183,16 +203,18 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     (default the TF's points, float32).
 
     The build is a symbolic loop, which Dr.Jit differentiates in forward mode only, so the transpose is taken
-    by directions, each a lane of one forward-mode build (:func:`_build_table_linear`, the same pieces): a lane
-    is an entry e and a point p, with the tangent of p's colour (its three channels at once: the entries'
-    colours are linear in the points' colours, with weights of the opacities alone, the same in each channel)
-    or of its opacity, carried as :math:`\epsilon\,h_p(v)` on the TF's interpolant at each value v the build
-    reads (:math:`h_p` the hat of point p, the interpolation weight :meth:`~rcq.optics.transfer.LinearTF.eval_arrays`
-    gives it; :math:`\epsilon` of value 0 and tangent 1). Only the pairs where the segment's values reach the
-    hat's support :math:`[x_{p-1}, x_{p+1}]` (widened by a point each side) are built, of the entries whose
-    adjoint is not 0 (the segments some ray took): a short segment (smooth data, the table's diagonal) touches
-    2 to 3 points of any TF, so the lanes are a few times the entries taken, not 2 K times. Memory: the
-    build's loop state (and tangents) per lane, at most ``lanes`` lanes at once."""
+    by directions, each a lane of a build of the table's own pieces (:func:`_build_table_linear`): a lane is an
+    entry e and a point p. Its colour: the entries' colours are linear in the points' colours, with weights of the
+    opacities alone, the same in each channel, so the entry built with p's hat :math:`h_p` (the interpolation
+    weight :meth:`~rcq.optics.transfer.LinearTF.eval_arrays` gives it) as the TF's colour, no clip of the pieces'
+    end colours, is its derivative by p's three colours (0 where the TF's colour is clipped below, Dr.Jit's
+    clip's side), without AD. Its opacity: forward-mode AD of the build with the tangent :math:`\epsilon\,h_p`
+    on the opacity's interpolant (:math:`\epsilon` of value 0 and tangent 1). Only the pairs where the segment's
+    values reach the hat's support :math:`[x_{p-1}, x_{p+1}]` (its ends widened by 1e-5 of the range) are built,
+    of the entries whose adjoint is not 0 (the segments some ray took): a segment within one interval of the TF
+    reaches 2 points, so the lanes are a few times the entries taken, not 2 K times (the MNI scan's 64^2 view:
+    17108 of 65536 entries). Memory: the build's loop state (and tangents) per lane, at most ``lanes`` lanes at
+    once, and NumPy copies of ``g``: no table per parameter."""
     from rcq.optics.transfer import LinearTF
 
     if type(tf) is not LinearTF:
@@ -206,56 +228,67 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     grad_c, grad_a = np.zeros((K, 3)), np.zeros(K)
     if ent.size == 0:
         return grad_c, grad_a
-    # the points whose hat a segment's values reach (the entries' values as _entries makes them, in float64)
+    # the points whose hat [x_{p-1}, x_{p+1}] a segment's values reach (its ends as _entries makes them, widened by
+    # float32's rounding of them many times over): p from the last point at or below the least value, minus one,
+    # to the first at or above the largest
     step = (hi - lo) / max(n - 1, 1)
     sf, sb = lo + (ent // n) * step, lo + (ent % n) * step
-    a, b = np.minimum(sf, sb), np.maximum(sf, sb)
+    tol = 1e-5 * max(abs(lo), abs(hi), hi - lo)
+    a, b = np.minimum(sf, sb) - tol, np.maximum(sf, sb) + tol
     x = pts[:, 0].astype(np.float32).astype(np.float64)
-    p_lo = np.clip(np.searchsorted(x, a, "left") - 2, 0, K - 1)
-    p_hi = np.clip(np.searchsorted(x, b, "right") + 1, 0, K - 1)
+    p_lo = np.clip(np.searchsorted(x, a, "right") - 1, 0, K - 1)
+    p_hi = np.clip(np.searchsorted(x, b, "left"), 0, K - 1)
     count = p_hi - p_lo + 1
     lane_e = np.repeat(ent, count)
     lane_p = (np.arange(lane_e.size) - np.repeat(np.cumsum(count) - count, count)) + np.repeat(p_lo, count)
-    # each (entry, point) twice: its colour, then its opacity
-    lane_e, lane_p = np.concatenate([lane_e, lane_e]), np.concatenate([lane_p, lane_p])
-    lane_alpha = np.repeat([False, True], lane_e.size // 2)
+    # lanes of like lengths side by side (a packet of lanes loops as long as its longest)
+    order = np.argsort(np.repeat(np.abs(sb - sf), count), kind="stable")
+    lane_e, lane_p = lane_e[order], lane_p[order]
     col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
     alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
     for start in range(0, lane_e.size, int(lanes)):
-        sl = slice(start, start + int(lanes))
-        le, lp, la = lane_e[sl], lane_p[sl], lane_alpha[sl]
-        dE, dT = _lane_tangents(tf, lo, hi, n, length_over_h, substeps, le, lp, la, col, alp)
-        w = (G[le] * dE).astype(np.float64)  # (lanes, 4)
+        le, lp = lane_e[start:start + int(lanes)], lane_p[start:start + int(lanes)]
+        # the colours: the build is linear in them, so the entries built with point p's hat for colour (where the
+        # TF's colour is not clipped) are their derivatives by p's colour, no AD needed
+        dC = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, None)
+        np.add.at(grad_c, lp, (G[le, :3] * dC).astype(np.float64))
+        dE, dT = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, True)
+        w = (G[le] * dE).astype(np.float64).sum(axis=1)
         if Gt is not None:
-            w[:, 3] += Gt[le].astype(np.float64) * dT
-        np.add.at(grad_c, lp[~la], w[~la, :3])
-        np.add.at(grad_a, lp[la], w[la].sum(axis=1))
+            w += Gt[le].astype(np.float64) * dT
+        np.add.at(grad_a, lp, w)
     return grad_c, grad_a
 
 
-def _lane_tangents(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, lane_alpha, col, alp):
-    """``(dE (lanes, 4), d_tau (lanes,))`` (NumPy): the entry ``lane_e`` of each lane differentiated along the colour
-    (``lane_alpha`` False) or the opacity of its point ``lane_p`` (:func:`tf_adjoint`), by one forward-mode build."""
-    pts = tf.points
-    with dr.resume_grad():
+def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp, opacity):
+    r"""The entry ``lane_e`` of each lane differentiated by its point ``lane_p``'s colour (``opacity`` None: the
+    (lanes, 3) colours of the entries built with the hat :math:`h_p` as the TF's colour, 0 where the TF's own
+    colour is clipped, the derivative Dr.Jit's clip takes there) or opacity (``(dE (lanes, 4), d_tau (lanes,))``
+    by one forward-mode build, the tangent :math:`\epsilon\,h_p` on the opacity's interpolant), NumPy
+    (:func:`tf_adjoint`)."""
+    with dr.resume_grad(when=opacity is not None):
         C, A = mi.Color3f(*col.T), mi.Float(alp)
-        dr.enable_grad(C, A)  # (zero tangents: a captured array of another width needs AD, range_derivatives)
         eps = mi.Float(0.0)
-        dr.enable_grad(eps)
-        dr.set_grad(eps, 1.0)
-        P, is_a = mi.UInt32(lane_p.astype(np.uint32)), mi.Bool(lane_alpha.tolist())
-        X = mi.Float(pts[:, 0].astype(np.float32))
-        dr.enable_grad(X)
+        if opacity is not None:
+            dr.enable_grad(C, A)  # (zero tangents: a captured array of another width needs AD, range_derivatives)
+            dr.enable_grad(eps)
+            dr.set_grad(eps, 1.0)
+        P = mi.UInt32(lane_p.astype(np.uint32))
 
         def classify(v):
             k, k1, t, raw_c, raw_a = tf.lookup_arrays(v, C, A)
             h = dr.select(k == P, 1.0 - t, 0.0) + dr.select((k1 == P) & (k1 != k), t, 0.0)
-            raw_c = raw_c + dr.select(is_a, 0.0, eps * h)
-            raw_a = raw_a + dr.select(is_a, eps * h, 0.0)
-            return dr.clip(raw_c, 0.0, 1.0), dr.clip(raw_a, 0.0, 1.0)
+            if opacity is None:
+                inside = [(raw_c[ch] > 0.0) & (raw_c[ch] <= 1.0) for ch in range(3)]
+                return mi.Color3f(*[dr.select(inside[ch], h, 0.0) for ch in range(3)]), dr.clip(raw_a, 0.0, 1.0)
+            return dr.clip(raw_c, 0.0, 1.0), dr.clip(raw_a + eps * h, 0.0, 1.0)
 
         (Cs, alpha_e), tau = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
-                                                 classify=classify, idx=mi.UInt32(lane_e.astype(np.uint32)))
+                                                 classify=classify, idx=mi.UInt32(lane_e.astype(np.uint32)),
+                                                 by_lane=True, clip_colour=opacity is not None)
+        if opacity is None:
+            dr.eval(Cs)
+            return np.stack([np.array(Cs[ch], np.float32) for ch in range(3)], axis=1)
         dr.forward_to(Cs, alpha_e, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
         g = [dr.grad(Cs[0]), dr.grad(Cs[1]), dr.grad(Cs[2]), dr.grad(alpha_e)]
         gt = dr.grad(tau)
@@ -298,7 +331,7 @@ SLIVER_MEAN = 1.0 + 24.0 * math.log(2.0)
 
 @dr.syntax
 def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64, wrt=None,
-                        classify=None, idx=None):
+                        classify=None, idx=None, by_lane: bool = False, clip_colour: bool = True):
     r""":func:`build_table` for a linear TF: each entry's [0, 1] is cut where the value crosses a control point
     (alpha and colour affine between), and each such affine piece into sub-pieces of optical depth at most
     :data:`PIECE_DEPTH` (their width from the piece's largest extinction, the larger of its control points'
@@ -340,6 +373,8 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     tau = dr.zeros(mi.Float, width_e)
     T = dr.full(mi.Float, 1.0, width_e)
     C = dr.zeros(mi.Color3f, width_e)
+    # (clip_colour False: a colour that is a derivative, tf_tangents, whose build is linear in it)
+    clip_c = (lambda c: dr.clip(c, 0.0, 1.0)) if clip_colour else (lambda c: c)  # noqa: E731
     while u < u_end:
         xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
         u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
@@ -350,7 +385,7 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
         u_next = _piece_end(u, u + wq, u_brk, u_end)
         c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
         c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
-        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+        c_a, c_b = clip_c(1.5 * c1 - 0.5 * c3), clip_c(1.5 * c3 - 0.5 * c1)
         a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
         # a constant entry's opacity as the TF gives it (1.5 a - 0.5 a rounds: 1 - alpha, all that counts
         # near 1, moved by an ulp of alpha)
@@ -369,9 +404,8 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
     tau = mi.Float(dr.minimum(tau, 1e30))
-    # a subset of the entries (tf_adjoint): lane k is entry idx[k]
-    out = (C, one_minus_exp(tau)) if dr.hint(width_e != n * n, mode="scalar") else _tensor(idx, n, C,
-                                                                                         one_minus_exp(tau))
+    # by_lane (tf_tangents, tf_adjoint): lane k's (C, alpha), lane k entry idx[k]
+    out = (C, one_minus_exp(tau)) if dr.hint(by_lane, mode="scalar") else _tensor(idx, n, C, one_minus_exp(tau))
     return out, tau
 
 

@@ -1,0 +1,122 @@
+"""What a reverse-mode TF gradient with ``order="preintegrated"`` costs against a forward render (review159).
+
+The MNI152 scan (``mni.xml``, unshaded: pre-integration takes no shading) with the TF's colours and
+opacities differentiated: its own 7-point TF, and that TF resampled at 64 points (the TF-reconstruction
+experiment's size). In one process per case (a child each, so that its peak memory is its own): the forward
+render (``mi.render`` under ``dr.suspend_grad``) and the gradient (``mi.render(scene, params)`` then
+``dr.backward`` of the image's mean squared error to a black target: the primal, the replay and the table's
+adjoint, ``rcq.volume.preintegrate.tf_adjoint``), alternated ``--repeats`` times after a warm-up of each;
+medians and their ratio, the table adjoint's own share (its time in the gradient, median), and the process's
+peak resident memory after the forward renders alone and after the gradients (``ru_maxrss``: Dr.Jit's LLVM
+arrays live in it).
+
+    python benchmarks/grad_cost_preintegrated.py [--res 256] [--repeats 5] [--json results-grad-cost-pre.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+from common import add_variant, gradient_timers, save_rows
+
+
+def _scene(res: int, points: int):
+    import numpy as np
+
+    import rcq.scenes
+    from rcq.io.scene import load_scene
+
+    path = rcq.scenes.path("mni.xml")
+    if points == 0:
+        return load_scene(path, res=str(res), shading="none", order="preintegrated")
+    text = open(path, encoding="utf-8").read()
+    rows = re.search(r'name="tf_points" value="([^"]*)"', text).group(1)
+    pts = np.array([[float(x) for x in r.split()] for r in rows.split(";") if r.strip()])
+    x = np.linspace(pts[0, 0], pts[-1, 0], points)
+    new = np.column_stack([x] + [np.interp(x, pts[:, 0], pts[:, c]) for c in range(1, 5)])
+    text = text.replace(rows, "; ".join(" ".join(f"{v:.6g}" for v in r) for r in new))
+    text = text.replace('value="data/mni.vol"', f'value="{os.path.join(os.path.dirname(path), "data", "mni.vol")}"')
+    folder = tempfile.mkdtemp()
+    out = os.path.join(folder, "mni64.xml")
+    with open(out, "w", encoding="utf-8") as f:
+        f.write(text)
+    return load_scene(out, res=str(res), shading="none", order="preintegrated")
+
+
+def child(res: int, points: int, repeats: int) -> dict:
+    from rcq.analysis import fit
+    from rcq.volume import preintegrate
+
+    scene = _scene(res, points)
+    forward, gradient = gradient_timers(scene, fit.tf_keys(scene))
+    adj = []
+    orig = preintegrate.PreintegrationTable.tf_gradient
+
+    def timed(self):
+        t0 = time.perf_counter()
+        out = orig(self)
+        adj.append(time.perf_counter() - t0)
+        return out
+
+    preintegrate.PreintegrationTable.tf_gradient = timed
+    for _ in range(2):
+        forward()
+    peak_forward = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    gradient()
+    fw, gr = [], []
+    del adj[:]
+    for _ in range(repeats):
+        for fn, out in ((forward, fw), (gradient, gr)):
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+    peak_gradient = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    R = scene.integrator().renderer
+    table = R.plan(scene).table
+    f, g = statistics.median(fw), statistics.median(gr)
+    return {"points": points or 7, "table_n": table.n, "forward_s": f, "gradient_s": g, "ratio": g / f,
+            "table_adjoint_s": statistics.median(adj), "peak_rss_forward_mib": peak_forward,
+            "peak_rss_gradient_mib": peak_gradient, "forward_all": fw, "gradient_all": gr}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--json", default="results-grad-cost-pre.json")
+    ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
+    add_variant(ap)
+    args = ap.parse_args(argv)
+
+    import rcq
+
+    rcq.set_variant(args.variant)
+    if args.child is not None:
+        print(json.dumps(child(args.res, args.child, args.repeats)))
+        return 0
+    rows = []
+    for points in (0, 64):
+        cmd = [sys.executable, os.path.abspath(__file__), "--child", str(points), "--res", str(args.res),
+               "--repeats", str(args.repeats), "--variant", args.variant]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        r = json.loads(out.strip().splitlines()[-1])
+        rows.append(r)
+        print(f"mni preintegrated, {r['points']}-point TF, table {r['table_n']}: forward {r['forward_s']:.3f} s, "
+              f"gradient {r['gradient_s']:.3f} s: {r['ratio']:.2f}x (table adjoint {r['table_adjoint_s']:.3f} s); "
+              f"peak RSS {r['peak_rss_forward_mib']:.0f} MiB forward, {r['peak_rss_gradient_mib']:.0f} MiB with "
+              "gradients", flush=True)
+    save_rows(args.json, args, rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
