@@ -178,7 +178,7 @@ def tf_tangents(tf, lo: float, hi: float, n: int, length_over_h: float, d_color,
             return dr.clip(raw_c, 0.0, 1.0), dr.clip(raw_a + eps * t_a, 0.0, 1.0)
 
         (Cs, alpha_e), tau = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
-                                                 classify=classify_alpha, idx=idx, by_lane=True)
+                                                 classify=classify_alpha, idx=idx, by_lane=True, tie_inside=True)
         dr.forward_to(Cs, alpha_e, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
         g = [dr.grad(Cs[0]), dr.grad(Cs[1]), dr.grad(Cs[2]), dr.grad(alpha_e)]
         gt = dr.grad(tau)
@@ -242,30 +242,79 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     lane_e = np.repeat(ent, count)
     lane_p = (np.arange(lane_e.size) - np.repeat(np.cumsum(count) - count, count)) + np.repeat(p_lo, count)
     # lanes of like lengths side by side (a packet of lanes loops as long as its longest)
-    order = np.argsort(np.repeat(np.abs(sb - sf), count), kind="stable")
-    lane_e, lane_p = lane_e[order], lane_p[order]
     col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
     alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
-    for start in range(0, lane_e.size, int(lanes)):
-        le, lp = lane_e[start:start + int(lanes)], lane_p[start:start + int(lanes)]
+    # the entries' own build first, recording its state at each break of the points they reach: each lane then
+    # builds its point's hat alone, from the break where the hat starts to the one where it ends
+    base = np.cumsum(count) - count
+    slots = int(count.sum())
+    rec = [mi.UInt32(base.astype(np.uint32)), mi.UInt32(p_lo.astype(np.uint32)), mi.UInt32(p_hi.astype(np.uint32)),
+           dr.full(mi.Float, -1.0, slots), dr.zeros(mi.Float, slots), dr.zeros(mi.Float, slots),
+           dr.zeros(mi.Color3f, slots)]
+    with dr.suspend_grad():
+        C0, A0 = mi.Color3f(*col.T), mi.Float(alp)
+        (C_tot, _), tau_tot = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
+                                                  classify=lambda v: tf.eval_arrays(v, C0, A0),
+                                                  idx=mi.UInt32(ent.astype(np.uint32)), by_lane=True, record=rec)
+        dr.eval(C_tot, tau_tot, rec[3:])
+    C_tot = np.stack([np.array(C_tot[ch], np.float32) for ch in range(3)], axis=1)
+    tau_tot = np.array(tau_tot, np.float64)
+    r_u, r_tau, r_T = (np.array(v, np.float32) for v in rec[3:6])
+    r_C = np.stack([np.array(rec[6][ch], np.float32) for ch in range(3)], axis=1)
+    # lanes: (entry e, point p); its hat from the break of p - 1 to that of p + 1 in ray order (reversed falling)
+    lane_k = np.repeat(np.arange(ent.size), count)  # the entry's position in ent
+    lane_p = (np.arange(lane_k.size) - np.repeat(base, count)) + np.repeat(p_lo, count)
+    i_e, j_e = ent // n, ent % n
+    rising = (j_e > i_e)[lane_k]
+    flat = (j_e == i_e)[lane_k]
+
+    def slot_of(pp):
+        ok = (~flat) & (pp >= p_lo[lane_k]) & (pp <= p_hi[lane_k])
+        sl = np.where(ok, base[lane_k] + pp - p_lo[lane_k], 0)
+        return sl, ok & (r_u[sl] >= 0.0)
+
+    p_start = np.where(rising, lane_p - 1, lane_p + 1)
+    p_stop = np.where(rising, lane_p + 1, lane_p - 1)
+    s_start, has_start = slot_of(p_start)
+    s_stop, has_stop = slot_of(p_stop)
+    ib0 = np.where(rising, p_start + 1, K - p_start).astype(np.int64)
+    # lanes of like lengths side by side (a packet of lanes loops as long as its longest)
+    order = np.argsort(np.abs(j_e - i_e)[lane_k], kind="stable")
+    for start in range(0, order.size, int(lanes)):
+        sel = order[start:start + int(lanes)]
+        le, lp = ent[lane_k[sel]], lane_p[sel]
+        st = (mi.Bool(has_start[sel].tolist()), mi.Float(np.where(has_start[sel], r_u[s_start[sel]], 0.0)),
+              mi.UInt32(np.clip(ib0[sel], 0, K).astype(np.uint32)), mi.Float(r_tau[s_start[sel]]),
+              mi.Float(r_T[s_start[sel]]))
+        stop = mi.Float(np.where(has_stop[sel], r_u[s_stop[sel]], 2.0).astype(np.float32))
         # the colours: the build is linear in them, so the entries built with point p's hat for colour (where the
         # TF's colour is not clipped) are their derivatives by p's colour, no AD needed
-        dC = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, None)
+        dC = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, None, st, stop)
         np.add.at(grad_c, lp, (G[le, :3] * dC).astype(np.float64))
-        dE, dT = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, True)
-        w = (G[le] * dE).astype(np.float64).sum(axis=1)
+        dE, dT = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, True, st, stop)
+        # after the hat's last break: every later piece's colour scaled by the lane's transmittance, and the
+        # entry's opacity 1 - e^{-tau} of the whole depth
+        k = lane_k[sel]
+        rest = np.where(has_stop[sel][:, None], C_tot[k] - r_C[s_stop[sel]], 0.0).astype(np.float64)
+        finite = tau_tot[k] < 1e30
+        dT = np.where(finite, dT, 0.0)
+        dE = dE.astype(np.float64)
+        dE[:, :3] -= dT[:, None] * rest
+        dE[:, 3] = np.exp(-np.where(finite, tau_tot[k], 0.0)) * dT
+        w = (G[le].astype(np.float64) * dE).sum(axis=1)
         if Gt is not None:
             w += Gt[le].astype(np.float64) * dT
         np.add.at(grad_a, lp, w)
     return grad_c, grad_a
 
 
-def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp, opacity):
+def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp, opacity, start=None, stop=None):
     r"""The entry ``lane_e`` of each lane differentiated by its point ``lane_p``'s colour (``opacity`` None: the
     (lanes, 3) colours of the entries built with the hat :math:`h_p` as the TF's colour, 0 where the TF's own
-    colour is clipped, the derivative Dr.Jit's clip takes there) or opacity (``(dE (lanes, 4), d_tau (lanes,))``
-    by one forward-mode build, the tangent :math:`\epsilon\,h_p` on the opacity's interpolant), NumPy
-    (:func:`tf_adjoint`)."""
+    colour is clipped below, Dr.Jit's clip's side) or opacity (``(dE (lanes, 4), d_tau (lanes,))`` by one
+    forward-mode build, the tangent :math:`\epsilon\,h_p` on the opacity's interpolant; dE's opacity that of the
+    lane's pieces' depth, as built), NumPy (:func:`tf_adjoint`); ``start``, ``stop``: as
+    :func:`_build_table_linear` takes them."""
     with dr.resume_grad(when=opacity is not None):
         C, A = mi.Color3f(*col.T), mi.Float(alp)
         eps = mi.Float(0.0)
@@ -285,16 +334,16 @@ def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp
 
         (Cs, alpha_e), tau = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
                                                  classify=classify, idx=mi.UInt32(lane_e.astype(np.uint32)),
-                                                 by_lane=True, clip_colour=opacity is not None)
+                                                 by_lane=True, clip_colour=opacity is not None, start=start,
+                                                 stop=stop, tie_inside=True)
         if opacity is None:
             dr.eval(Cs)
             return np.stack([np.array(Cs[ch], np.float32) for ch in range(3)], axis=1)
         dr.forward_to(Cs, alpha_e, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
         g = [dr.grad(Cs[0]), dr.grad(Cs[1]), dr.grad(Cs[2]), dr.grad(alpha_e)]
         gt = dr.grad(tau)
-        capped = dr.detach(tau) >= 1e30
     g = [dr.select(dr.isfinite(v), v, 0.0) for v in g]
-    gt = dr.select(dr.isfinite(gt) & ~capped, gt, 0.0)
+    gt = dr.select(dr.isfinite(gt), gt, 0.0)
     dr.eval(g, gt)
     return np.stack([np.array(v, np.float32) for v in g], axis=1), np.array(gt, np.float64)
 
@@ -331,7 +380,8 @@ SLIVER_MEAN = 1.0 + 24.0 * math.log(2.0)
 
 @dr.syntax
 def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64, wrt=None,
-                        classify=None, idx=None, by_lane: bool = False, clip_colour: bool = True):
+                        classify=None, idx=None, by_lane: bool = False, clip_colour: bool = True, record=None,
+                        start=None, stop=None, tie_inside: bool = False):
     r""":func:`build_table` for a linear TF: each entry's [0, 1] is cut where the value crosses a control point
     (alpha and colour affine between), and each such affine piece into sub-pieces of optical depth at most
     :data:`PIECE_DEPTH` (their width from the piece's largest extinction, the larger of its control points'
@@ -340,7 +390,16 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     depth is in closed form (:func:`_mean_neg_log1m`), its colour by parts with the weights of
     :func:`_linear_weights` (4-point Gauss-Legendre of the transmittance, exact in its limit of small depth).
     review66 took 64 uniform cuts per entry (and the small-depth weights of a constant extinction, first
-    order where a cut held a steep ramp): 2 to 3.5 times review62's build time."""
+    order where a cut held a steep ramp): 2 to 3.5 times review62's build time.
+
+    For the TF's adjoint (:func:`tf_adjoint`): ``record`` ``(base, p_lo, p_hi, u, tau, T, C)`` writes each lane's
+    state (u, tau, T, C) after the piece that ends at the break of point p, for p in [p_lo, p_hi], at slot
+    ``base + p - p_lo`` of the arrays given; ``start`` ``(has, u, ib, tau, T)``: the lanes where ``has`` start from
+    that state (a break's, ``ib`` the next break in ray order), their pieces then the whole build's from there,
+    bit for bit; ``stop`` (per lane): the loop ends at this u (a break's: no piece straddles it). ``tie_inside``:
+    the pieces' end opacities clipped to [0, 1] with the derivative passed (:func:`clip01`): the end at a point
+    of opacity 0 is extrapolated to 0 there, or an ulp below, and Dr.Jit's clip gave it the derivative 0 (every
+    piece next to such a point lost its share: 5 to 25 % of that opacity's gradient, review159)."""
     idx, s_f, s_b = _entries(lo, hi, n, wrt, idx)
     width_e = dr.width(idx)
     d = s_b - s_f
@@ -375,7 +434,15 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     C = dr.zeros(mi.Color3f, width_e)
     # (clip_colour False: a colour that is a derivative, tf_tangents, whose build is linear in it)
     clip_c = (lambda c: dr.clip(c, 0.0, 1.0)) if clip_colour else (lambda c: c)  # noqa: E731
-    while u < u_end:
+    clip_a = clip01 if tie_inside else (lambda a: dr.clip(a, 0.0, 1.0))  # noqa: E731
+    if start is not None:
+        has, u0, ib0, tau0, T0 = start
+        u, ib = dr.select(has, u0, u), dr.select(has, ib0, ib)
+        tau, T = dr.select(has, tau0, tau), dr.select(has, T0, T)
+    u_lim = u_end if stop is None else dr.minimum(u_end, stop)
+    rec = (None,) * 7 if record is None else record
+    rec_base, rec_lo, rec_hi, rec_u, rec_tau, rec_T, rec_C = rec
+    while u < u_lim:
         xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
         u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
         q = dr.select(rising, ib, K - ib)  # the interval of [u, u_brk]
@@ -386,21 +453,29 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
         c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
         c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
         c_a, c_b = clip_c(1.5 * c1 - 0.5 * c3), clip_c(1.5 * c3 - 0.5 * c1)
-        a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+        a_a, a_b = clip_a(1.5 * a1 - 0.5 * a3), clip_a(1.5 * a3 - 0.5 * a1)
         # a constant entry's opacity as the TF gives it (1.5 a - 0.5 a rounds: 1 - alpha, all that counts
         # near 1, moved by an ulp of alpha)
         a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
         width = u_next - u
-        mean = _mean_neg_log1m(a_a, a_b)
+        mean = _mean_neg_log1m(a_a, a_b, clip_a)
         # a sliver at an isolated opacity-1 point (see OPQ): at most the mean of -ln w over w from 0 to
         # float32's 2^-24, 1 + 24 ln 2. Not a constant entry (d = 0: one piece, whose opacity is the TF's at
         # its value, and q no interval of its)
         mean = dr.select((mean == dr.inf) & (d != 0.0) & ~dr.gather(mi.Bool, OPQ, q), SLIVER_MEAN, mean)
         dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
-        w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
+        w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean, clip=clip_a)
         C += T * (scale * (w_a * c_a + w_b * c_b))
         T *= e
         tau += dtau
+        if dr.hint(record is not None, mode="scalar"):
+            p_b = dr.select(rising, ib, K - 1 - ib)
+            ok = (u_brk <= u_next) & (ib < K) & (p_b >= rec_lo) & (p_b <= rec_hi)
+            slot = rec_base + (p_b - rec_lo)
+            dr.scatter(rec_u, u_next, slot, ok)
+            dr.scatter(rec_tau, tau, slot, ok)
+            dr.scatter(rec_T, T, slot, ok)
+            dr.scatter(rec_C, C, slot, ok)
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
     tau = mi.Float(dr.minimum(tau, 1e30))
@@ -409,7 +484,14 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     return out, tau
 
 
-def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4):
+def clip01(a):
+    """``dr.clip(a, 0, 1)``'s value (bit for bit: ``a + (clip(a) - a)`` is exact, Sterbenz), with the derivative
+    1: for a piece's end opacity extrapolated from its quarter points, which lies in [0, 1] but for rounding (at a
+    point of opacity 0 it rounds to 0 or an ulp below, where Dr.Jit's clip gives the derivative 0)."""
+    return a + dr.detach(dr.clip(a, 0.0, 1.0) - a)
+
+
+def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4, clip=None):
     r"""``(w_a, w_b, scale, e^{-x})``: a piece of optical depth x = ``lw * mean`` whose opacity runs linearly
     from ``a_a`` to ``a_b`` (``lw`` its length in opacity units, ``mean`` that of :math:`-\ln(1 - \alpha)`,
     :func:`_mean_neg_log1m`) and colour from c_a to c_b adds :math:`T\,\mathrm{scale}\,(w_a c_a + w_b
@@ -425,7 +507,8 @@ def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4):
     :math:`e^{-\tau(t)} = 0` (opaque) the node adds nothing to w_b (not :math:`0 \cdot (1 - e^{-(\infty -
     \infty)})`, NaN)."""
     xs, ws = np.polynomial.legendre.leggauss(nodes)
-    aa, ab = dr.clip(a_a, 0.0, 1.0), dr.clip(a_b, 0.0, 1.0)
+    clip = (lambda a: dr.clip(a, 0.0, 1.0)) if clip is None else clip  # noqa: E731
+    aa, ab = clip(a_a), clip(a_b)
     wa = 1.0 - aa
     dw = aa - ab  # w_b - w_a
     lw = mi.Float(lw)
@@ -552,7 +635,7 @@ def piece_cuts(tf, substeps: int = 64) -> int:
     return 1 if type(tf) is WindowTF else substeps
 
 
-def _mean_neg_log1m(a_a, a_b):
+def _mean_neg_log1m(a_a, a_b, clip=None):
     r"""The mean of :math:`-\ln(1 - \alpha)` over alpha running linearly from ``a_a`` to ``a_b`` (opacities
     in [0, 1]): with w = 1 - alpha, :math:`1 - (w_b\ln w_b - w_a\ln w_a)/(w_b - w_a)` (:math:`0\ln 0 = 0`);
     where the ends nearly agree, with the mean opacity m and :math:`r = (w_b - w_a)/(w_a + w_b)`, the series
@@ -560,7 +643,8 @@ def _mean_neg_log1m(a_a, a_b):
     :math:`10^{-12}` relatively; small opacities keep their relative accuracy through
     :func:`~rcq.optics.opacity.neg_log1m`). Elsewhere :math:`|w_b - w_a| \ge 0.1 (w_a + w_b)` bounds the
     float32 cancellation to a few 1e-7 relatively. Both ends opaque: +inf."""
-    aa, ab = dr.clip(a_a, 0.0, 1.0), dr.clip(a_b, 0.0, 1.0)
+    clip = (lambda a: dr.clip(a, 0.0, 1.0)) if clip is None else clip  # noqa: E731
+    aa, ab = clip(a_a), clip(a_b)
     wa, wb = 1.0 - aa, 1.0 - ab
     s = wa + wb
     r = dr.select(s > 0.0, (aa - ab) / dr.select(s > 0.0, s, 1.0), 0.0)
