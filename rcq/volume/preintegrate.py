@@ -242,79 +242,30 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     lane_e = np.repeat(ent, count)
     lane_p = (np.arange(lane_e.size) - np.repeat(np.cumsum(count) - count, count)) + np.repeat(p_lo, count)
     # lanes of like lengths side by side (a packet of lanes loops as long as its longest)
+    order = np.argsort(np.repeat(np.abs(sb - sf), count), kind="stable")
+    lane_e, lane_p = lane_e[order], lane_p[order]
     col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
     alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
-    # the entries' own build first, recording its state at each break of the points they reach: each lane then
-    # builds its point's hat alone, from the break where the hat starts to the one where it ends
-    base = np.cumsum(count) - count
-    slots = int(count.sum())
-    rec = [mi.UInt32(base.astype(np.uint32)), mi.UInt32(p_lo.astype(np.uint32)), mi.UInt32(p_hi.astype(np.uint32)),
-           dr.full(mi.Float, -1.0, slots), dr.zeros(mi.Float, slots), dr.zeros(mi.Float, slots),
-           dr.zeros(mi.Color3f, slots)]
-    with dr.suspend_grad():
-        C0, A0 = mi.Color3f(*col.T), mi.Float(alp)
-        (C_tot, _), tau_tot = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
-                                                  classify=lambda v: tf.eval_arrays(v, C0, A0),
-                                                  idx=mi.UInt32(ent.astype(np.uint32)), by_lane=True, record=rec)
-        dr.eval(C_tot, tau_tot, rec[3:])
-    C_tot = np.stack([np.array(C_tot[ch], np.float32) for ch in range(3)], axis=1)
-    tau_tot = np.array(tau_tot, np.float64)
-    r_u, r_tau, r_T = (np.array(v, np.float32) for v in rec[3:6])
-    r_C = np.stack([np.array(rec[6][ch], np.float32) for ch in range(3)], axis=1)
-    # lanes: (entry e, point p); its hat from the break of p - 1 to that of p + 1 in ray order (reversed falling)
-    lane_k = np.repeat(np.arange(ent.size), count)  # the entry's position in ent
-    lane_p = (np.arange(lane_k.size) - np.repeat(base, count)) + np.repeat(p_lo, count)
-    i_e, j_e = ent // n, ent % n
-    rising = (j_e > i_e)[lane_k]
-    flat = (j_e == i_e)[lane_k]
-
-    def slot_of(pp):
-        ok = (~flat) & (pp >= p_lo[lane_k]) & (pp <= p_hi[lane_k])
-        sl = np.where(ok, base[lane_k] + pp - p_lo[lane_k], 0)
-        return sl, ok & (r_u[sl] >= 0.0)
-
-    p_start = np.where(rising, lane_p - 1, lane_p + 1)
-    p_stop = np.where(rising, lane_p + 1, lane_p - 1)
-    s_start, has_start = slot_of(p_start)
-    s_stop, has_stop = slot_of(p_stop)
-    ib0 = np.where(rising, p_start + 1, K - p_start).astype(np.int64)
-    # lanes of like lengths side by side (a packet of lanes loops as long as its longest)
-    order = np.argsort(np.abs(j_e - i_e)[lane_k], kind="stable")
-    for start in range(0, order.size, int(lanes)):
-        sel = order[start:start + int(lanes)]
-        le, lp = ent[lane_k[sel]], lane_p[sel]
-        st = (mi.Bool(has_start[sel].tolist()), mi.Float(np.where(has_start[sel], r_u[s_start[sel]], 0.0)),
-              mi.UInt32(np.clip(ib0[sel], 0, K).astype(np.uint32)), mi.Float(r_tau[s_start[sel]]),
-              mi.Float(r_T[s_start[sel]]))
-        stop = mi.Float(np.where(has_stop[sel], r_u[s_stop[sel]], 2.0).astype(np.float32))
+    for start in range(0, lane_e.size, int(lanes)):
+        le, lp = lane_e[start:start + int(lanes)], lane_p[start:start + int(lanes)]
         # the colours: the build is linear in them, so the entries built with point p's hat for colour (where the
         # TF's colour is not clipped) are their derivatives by p's colour, no AD needed
-        dC = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, None, st, stop)
+        dC = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, None)
         np.add.at(grad_c, lp, (G[le, :3] * dC).astype(np.float64))
-        dE, dT = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, True, st, stop)
-        # after the hat's last break: every later piece's colour scaled by the lane's transmittance, and the
-        # entry's opacity 1 - e^{-tau} of the whole depth
-        k = lane_k[sel]
-        rest = np.where(has_stop[sel][:, None], C_tot[k] - r_C[s_stop[sel]], 0.0).astype(np.float64)
-        finite = tau_tot[k] < 1e30
-        dT = np.where(finite, dT, 0.0)
-        dE = dE.astype(np.float64)
-        dE[:, :3] -= dT[:, None] * rest
-        dE[:, 3] = np.exp(-np.where(finite, tau_tot[k], 0.0)) * dT
-        w = (G[le].astype(np.float64) * dE).sum(axis=1)
+        dE, dT = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, True)
+        w = (G[le] * dE).astype(np.float64).sum(axis=1)
         if Gt is not None:
             w += Gt[le].astype(np.float64) * dT
         np.add.at(grad_a, lp, w)
     return grad_c, grad_a
 
 
-def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp, opacity, start=None, stop=None):
+def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp, opacity):
     r"""The entry ``lane_e`` of each lane differentiated by its point ``lane_p``'s colour (``opacity`` None: the
     (lanes, 3) colours of the entries built with the hat :math:`h_p` as the TF's colour, 0 where the TF's own
-    colour is clipped below, Dr.Jit's clip's side) or opacity (``(dE (lanes, 4), d_tau (lanes,))`` by one
-    forward-mode build, the tangent :math:`\epsilon\,h_p` on the opacity's interpolant; dE's opacity that of the
-    lane's pieces' depth, as built), NumPy (:func:`tf_adjoint`); ``start``, ``stop``: as
-    :func:`_build_table_linear` takes them."""
+    colour is clipped, the derivative Dr.Jit's clip takes there) or opacity (``(dE (lanes, 4), d_tau (lanes,))``
+    by one forward-mode build, the tangent :math:`\epsilon\,h_p` on the opacity's interpolant), NumPy
+    (:func:`tf_adjoint`)."""
     with dr.resume_grad(when=opacity is not None):
         C, A = mi.Color3f(*col.T), mi.Float(alp)
         eps = mi.Float(0.0)
@@ -334,16 +285,16 @@ def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp
 
         (Cs, alpha_e), tau = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
                                                  classify=classify, idx=mi.UInt32(lane_e.astype(np.uint32)),
-                                                 by_lane=True, clip_colour=opacity is not None, start=start,
-                                                 stop=stop, tie_inside=True)
+                                                 by_lane=True, clip_colour=opacity is not None, tie_inside=True)
         if opacity is None:
             dr.eval(Cs)
             return np.stack([np.array(Cs[ch], np.float32) for ch in range(3)], axis=1)
         dr.forward_to(Cs, alpha_e, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
         g = [dr.grad(Cs[0]), dr.grad(Cs[1]), dr.grad(Cs[2]), dr.grad(alpha_e)]
         gt = dr.grad(tau)
+        capped = dr.detach(tau) >= 1e30
     g = [dr.select(dr.isfinite(v), v, 0.0) for v in g]
-    gt = dr.select(dr.isfinite(gt), gt, 0.0)
+    gt = dr.select(dr.isfinite(gt) & ~capped, gt, 0.0)
     dr.eval(g, gt)
     return np.stack([np.array(v, np.float32) for v in g], axis=1), np.array(gt, np.float64)
 
@@ -380,8 +331,8 @@ SLIVER_MEAN = 1.0 + 24.0 * math.log(2.0)
 
 @dr.syntax
 def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64, wrt=None,
-                        classify=None, idx=None, by_lane: bool = False, clip_colour: bool = True, record=None,
-                        start=None, stop=None, tie_inside: bool = False):
+                        classify=None, idx=None, by_lane: bool = False, clip_colour: bool = True,
+                        tie_inside: bool = False):
     r""":func:`build_table` for a linear TF: each entry's [0, 1] is cut where the value crosses a control point
     (alpha and colour affine between), and each such affine piece into sub-pieces of optical depth at most
     :data:`PIECE_DEPTH` (their width from the piece's largest extinction, the larger of its control points'
@@ -392,14 +343,10 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     review66 took 64 uniform cuts per entry (and the small-depth weights of a constant extinction, first
     order where a cut held a steep ramp): 2 to 3.5 times review62's build time.
 
-    For the TF's adjoint (:func:`tf_adjoint`): ``record`` ``(base, p_lo, p_hi, u, tau, T, C)`` writes each lane's
-    state (u, tau, T, C) after the piece that ends at the break of point p, for p in [p_lo, p_hi], at slot
-    ``base + p - p_lo`` of the arrays given; ``start`` ``(has, u, ib, tau, T)``: the lanes where ``has`` start from
-    that state (a break's, ``ib`` the next break in ray order), their pieces then the whole build's from there,
-    bit for bit; ``stop`` (per lane): the loop ends at this u (a break's: no piece straddles it). ``tie_inside``:
-    the pieces' end opacities clipped to [0, 1] with the derivative passed (:func:`clip01`): the end at a point
-    of opacity 0 is extrapolated to 0 there, or an ulp below, and Dr.Jit's clip gave it the derivative 0 (every
-    piece next to such a point lost its share: 5 to 25 % of that opacity's gradient, review159)."""
+    ``tie_inside`` (the TF's derivatives, :func:`tf_tangents`, :func:`tf_adjoint`): the pieces' end opacities
+    clipped to [0, 1] with the derivative passed (:func:`clip01`): the end at a point of opacity 0 is
+    extrapolated to 0 there, or an ulp below, and Dr.Jit's clip gave it the derivative 0 (every piece next to
+    such a point lost its share: 5 to 25 % of that opacity's gradient, review159)."""
     idx, s_f, s_b = _entries(lo, hi, n, wrt, idx)
     width_e = dr.width(idx)
     d = s_b - s_f
@@ -435,14 +382,7 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     # (clip_colour False: a colour that is a derivative, tf_tangents, whose build is linear in it)
     clip_c = (lambda c: dr.clip(c, 0.0, 1.0)) if clip_colour else (lambda c: c)  # noqa: E731
     clip_a = clip01 if tie_inside else (lambda a: dr.clip(a, 0.0, 1.0))  # noqa: E731
-    if start is not None:
-        has, u0, ib0, tau0, T0 = start
-        u, ib = dr.select(has, u0, u), dr.select(has, ib0, ib)
-        tau, T = dr.select(has, tau0, tau), dr.select(has, T0, T)
-    u_lim = u_end if stop is None else dr.minimum(u_end, stop)
-    rec = (None,) * 7 if record is None else record
-    rec_base, rec_lo, rec_hi, rec_u, rec_tau, rec_T, rec_C = rec
-    while u < u_lim:
+    while u < u_end:
         xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
         u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
         q = dr.select(rising, ib, K - ib)  # the interval of [u, u_brk]
@@ -468,14 +408,6 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
         C += T * (scale * (w_a * c_a + w_b * c_b))
         T *= e
         tau += dtau
-        if dr.hint(record is not None, mode="scalar"):
-            p_b = dr.select(rising, ib, K - 1 - ib)
-            ok = (u_brk <= u_next) & (ib < K) & (p_b >= rec_lo) & (p_b <= rec_hi)
-            slot = rec_base + (p_b - rec_lo)
-            dr.scatter(rec_u, u_next, slot, ok)
-            dr.scatter(rec_tau, tau, slot, ok)
-            dr.scatter(rec_T, T, slot, ok)
-            dr.scatter(rec_C, C, slot, ok)
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
     tau = mi.Float(dr.minimum(tau, 1e30))
