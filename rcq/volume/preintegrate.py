@@ -126,6 +126,179 @@ def range_derivatives(tf, lo: float, hi: float, n: int, length_over_h: float, su
     return mi.TensorXf(flat, shape=(n, n, 8)), flat_t
 
 
+def tf_tangents(tf, lo: float, hi: float, n: int, length_over_h: float, d_color, d_alpha, substeps: int = 64,
+                idx=None, color=None, alpha=None):
+    r"""``(dE, d_tau)``: the derivative of a linear TF's table along a direction of its control points' colours
+    ``d_color`` (``mi.Color3f``, K entries) and opacities ``d_alpha`` (``mi.Float``, K), from the table's own
+    float32 build (:func:`_build_table_linear`: the same pieces): ``dE`` the ``mi.Float`` of the entries'
+    (C_r, C_g, C_b, alpha) tangents, 4 per entry, ``d_tau`` their optical depths', 1 per entry (0 where not
+    finite, or where the depth is capped at 1e30: an opaque segment's). ``idx`` (``mi.UInt32``): these entries
+    alone (row-major), in their order; None: all n * n. ``color``, ``alpha``: the arrays the tangents are taken
+    at (default the TF's points, float32).
+
+    Two builds: the colours' share is the build with the tangents' interpolant as the TF's colour (the entries
+    are linear in the colours; 0 where the TF's own colour is clipped below, the side Dr.Jit's clip takes), no
+    AD and no clip of the piece's end colours (they are a derivative: the build is linear in them); the
+    opacities' by forward-mode AD of the build with the tangent :math:`\epsilon\,\dotlpha(v)` on the
+    opacity's interpolant (:math:`\epsilon` of value 0 and tangent 1; the tangents loop state: memory does not
+    grow with the pieces). (AD of the colours through the build's extrapolation of a piece's end colour,
+    clipped to [0, 1], lost the derivative where a colour of 1 rounded above it.) The pieces' cuts (the
+    sub-pieces' widths from the points' opacities, :data:`PIECE_DEPTH`) are held: they place the quadrature, not
+    the integral, whose derivative this is to the build's accuracy (2e-5 of the colour, module docstring)."""
+    from rcq.optics.transfer import LinearTF
+
+    if type(tf) is not LinearTF:
+        raise TypeError(f"tf_tangents: a linear TF (got {type(tf).__name__})")
+    pts = tf.points
+    idx = dr.arange(mi.UInt32, n * n) if idx is None else mi.UInt32(idx)
+    w = dr.width(idx)
+    C0 = mi.Color3f(*pts[:, 1:4].T.astype(np.float32)) if color is None else mi.Color3f(dr.detach(color))
+    A0 = mi.Float(pts[:, 4].astype(np.float32)) if alpha is None else mi.Float(dr.detach(alpha))
+    dC0, dA0 = mi.Color3f(dr.detach(d_color)), mi.Float(dr.detach(d_alpha))
+    with dr.suspend_grad():
+        def classify_colour(v):
+            *_, raw_c, raw_a = tf.lookup_arrays(v, C0, A0)
+            *_, t_c, _ = tf.lookup_arrays(v, dC0, dA0)
+            inside = [(raw_c[ch] > 0.0) & (raw_c[ch] <= 1.0) for ch in range(3)]
+            return mi.Color3f(*[dr.select(inside[ch], t_c[ch], 0.0) for ch in range(3)]), dr.clip(raw_a, 0.0, 1.0)
+
+        (Cc, _), _ = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf", classify=classify_colour,
+                                         idx=idx, by_lane=True, clip_colour=False)
+        dr.eval(Cc)
+    with dr.resume_grad():
+        C, A = mi.Color3f(C0), mi.Float(A0)
+        dr.enable_grad(C, A)  # (zero tangents: a captured array of another width needs AD, range_derivatives)
+        eps = mi.Float(0.0)
+        dr.enable_grad(eps)
+        dr.set_grad(eps, 1.0)
+
+        def classify_alpha(v):
+            *_, raw_c, raw_a = tf.lookup_arrays(v, C, A)
+            *_, t_a = tf.lookup_arrays(v, dC0, dA0)
+            return dr.clip(raw_c, 0.0, 1.0), dr.clip(raw_a + eps * t_a, 0.0, 1.0)
+
+        (Cs, alpha_e), tau = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
+                                                 classify=classify_alpha, idx=idx, by_lane=True, tie_inside=True)
+        dr.forward_to(Cs, alpha_e, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+        g = [dr.grad(Cs[0]), dr.grad(Cs[1]), dr.grad(Cs[2]), dr.grad(alpha_e)]
+        gt = dr.grad(tau)
+        capped = dr.detach(tau) >= 1e30
+    g = [dr.select(dr.isfinite(v), v, 0.0) for v in g]
+    flat = dr.zeros(mi.Float, 4 * w)
+    k = dr.arange(mi.UInt32, w)
+    for ch in range(4):
+        dr.scatter(flat, g[ch] + (Cc[ch] if ch < 3 else 0.0), 4 * k + ch)
+    d_tau = dr.select(dr.isfinite(gt) & ~capped, gt, 0.0)
+    dr.eval(flat, d_tau)
+    return flat, d_tau
+
+
+def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=None, substeps: int = 64,
+               color=None, alpha=None, lanes: int = 1 << 21):
+    r"""``(grad_color, grad_alpha)`` (NumPy, (K, 3) and (K,)): the table's adjoint carried to the linear TF's
+    control points, :math:`\partial\mathcal{L}/\partial\theta_p = \sum_e g_e\,\partial E_e/\partial\theta_p
+    + g_{\tau,e}\,\partial\tau_e/\partial\theta_p`, for ``g`` (``mi.Float``, 4 per entry, row-major: the loss's
+    derivative by each entry's (C_r, C_g, C_b, alpha), what a replay accumulated into the table) and ``g_tau``
+    (1 per entry, by its optical depth; None: 0). ``color``, ``alpha``: the arrays the derivative is taken at
+    (default the TF's points, float32).
+
+    The build is a symbolic loop, which Dr.Jit differentiates in forward mode only, so the transpose is taken
+    by directions, each a lane of a build of the table's own pieces (:func:`_build_table_linear`): a lane is an
+    entry e and a point p. Its colour: the entries' colours are linear in the points' colours, with weights of the
+    opacities alone, the same in each channel, so the entry built with p's hat :math:`h_p` (the interpolation
+    weight :meth:`~rcq.optics.transfer.LinearTF.eval_arrays` gives it) as the TF's colour, no clip of the pieces'
+    end colours, is its derivative by p's three colours (0 where the TF's colour is clipped below, Dr.Jit's
+    clip's side), without AD. Its opacity: forward-mode AD of the build with the tangent :math:`\epsilon\,h_p`
+    on the opacity's interpolant (:math:`\epsilon` of value 0 and tangent 1). Only the pairs where the segment's
+    values reach the hat's support :math:`[x_{p-1}, x_{p+1}]` (its ends widened by 1e-5 of the range) are built,
+    of the entries whose adjoint is not 0 (the segments some ray took): a segment within one interval of the TF
+    reaches 2 points, so the lanes are a few times the entries taken, not 2 K times (the MNI scan's 64^2 view:
+    17108 of 65536 entries). Memory: the build's loop state (and tangents) per lane, at most ``lanes`` lanes at
+    once, and NumPy copies of ``g``: no table per parameter."""
+    from rcq.optics.transfer import LinearTF
+
+    if type(tf) is not LinearTF:
+        raise TypeError(f"tf_adjoint: a linear TF (got {type(tf).__name__})")
+    pts = tf.points
+    K = pts.shape[0]
+    G = np.array(g, np.float32).reshape(n * n, 4)
+    Gt = None if g_tau is None else np.array(g_tau, np.float32).ravel()
+    used = np.any(G != 0.0, axis=1) if Gt is None else np.any(G != 0.0, axis=1) | (Gt != 0.0)
+    ent = np.flatnonzero(used)
+    grad_c, grad_a = np.zeros((K, 3)), np.zeros(K)
+    if ent.size == 0:
+        return grad_c, grad_a
+    # the points whose hat [x_{p-1}, x_{p+1}] a segment's values reach (its ends as _entries makes them, widened by
+    # float32's rounding of them many times over): p from the last point at or below the least value, minus one,
+    # to the first at or above the largest
+    step = (hi - lo) / max(n - 1, 1)
+    sf, sb = lo + (ent // n) * step, lo + (ent % n) * step
+    tol = 1e-5 * max(abs(lo), abs(hi), hi - lo)
+    a, b = np.minimum(sf, sb) - tol, np.maximum(sf, sb) + tol
+    x = pts[:, 0].astype(np.float32).astype(np.float64)
+    p_lo = np.clip(np.searchsorted(x, a, "right") - 1, 0, K - 1)
+    p_hi = np.clip(np.searchsorted(x, b, "left"), 0, K - 1)
+    count = p_hi - p_lo + 1
+    lane_e = np.repeat(ent, count)
+    lane_p = (np.arange(lane_e.size) - np.repeat(np.cumsum(count) - count, count)) + np.repeat(p_lo, count)
+    # lanes of like lengths side by side (a packet of lanes loops as long as its longest)
+    order = np.argsort(np.repeat(np.abs(sb - sf), count), kind="stable")
+    lane_e, lane_p = lane_e[order], lane_p[order]
+    col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
+    alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
+    for start in range(0, lane_e.size, int(lanes)):
+        le, lp = lane_e[start:start + int(lanes)], lane_p[start:start + int(lanes)]
+        # the colours: the build is linear in them, so the entries built with point p's hat for colour (where the
+        # TF's colour is not clipped) are their derivatives by p's colour, no AD needed
+        dC = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, None)
+        np.add.at(grad_c, lp, (G[le, :3] * dC).astype(np.float64))
+        dE, dT = _lane_build(tf, lo, hi, n, length_over_h, substeps, le, lp, col, alp, True)
+        w = (G[le] * dE).astype(np.float64).sum(axis=1)
+        if Gt is not None:
+            w += Gt[le].astype(np.float64) * dT
+        np.add.at(grad_a, lp, w)
+    return grad_c, grad_a
+
+
+def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp, opacity):
+    r"""The entry ``lane_e`` of each lane differentiated by its point ``lane_p``'s colour (``opacity`` None: the
+    (lanes, 3) colours of the entries built with the hat :math:`h_p` as the TF's colour, 0 where the TF's own
+    colour is clipped, the derivative Dr.Jit's clip takes there) or opacity (``(dE (lanes, 4), d_tau (lanes,))``
+    by one forward-mode build, the tangent :math:`\epsilon\,h_p` on the opacity's interpolant), NumPy
+    (:func:`tf_adjoint`)."""
+    with dr.resume_grad(when=opacity is not None):
+        C, A = mi.Color3f(*col.T), mi.Float(alp)
+        eps = mi.Float(0.0)
+        if opacity is not None:
+            dr.enable_grad(C, A)  # (zero tangents: a captured array of another width needs AD, range_derivatives)
+            dr.enable_grad(eps)
+            dr.set_grad(eps, 1.0)
+        P = mi.UInt32(lane_p.astype(np.uint32))
+
+        def classify(v):
+            k, k1, t, raw_c, raw_a = tf.lookup_arrays(v, C, A)
+            h = dr.select(k == P, 1.0 - t, 0.0) + dr.select((k1 == P) & (k1 != k), t, 0.0)
+            if opacity is None:
+                inside = [(raw_c[ch] > 0.0) & (raw_c[ch] <= 1.0) for ch in range(3)]
+                return mi.Color3f(*[dr.select(inside[ch], h, 0.0) for ch in range(3)]), dr.clip(raw_a, 0.0, 1.0)
+            return dr.clip(raw_c, 0.0, 1.0), dr.clip(raw_a + eps * h, 0.0, 1.0)
+
+        (Cs, alpha_e), tau = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
+                                                 classify=classify, idx=mi.UInt32(lane_e.astype(np.uint32)),
+                                                 by_lane=True, clip_colour=opacity is not None, tie_inside=True)
+        if opacity is None:
+            dr.eval(Cs)
+            return np.stack([np.array(Cs[ch], np.float32) for ch in range(3)], axis=1)
+        dr.forward_to(Cs, alpha_e, tau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+        g = [dr.grad(Cs[0]), dr.grad(Cs[1]), dr.grad(Cs[2]), dr.grad(alpha_e)]
+        gt = dr.grad(tau)
+        capped = dr.detach(tau) >= 1e30
+    g = [dr.select(dr.isfinite(v), v, 0.0) for v in g]
+    gt = dr.select(dr.isfinite(gt) & ~capped, gt, 0.0)
+    dr.eval(g, gt)
+    return np.stack([np.array(v, np.float32) for v in g], axis=1), np.array(gt, np.float64)
+
+
 def _piece_end(u, u_cut, u_brk, u_end):
     r"""The end of the piece that starts at ``u``: the least of the next cut ``u_cut``, the next break ``u_brk``
     and the entry's end ``u_end``, at least ``u``, its derivative that of the end it is, ties taken in the order
@@ -157,7 +330,9 @@ SLIVER_MEAN = 1.0 + 24.0 * math.log(2.0)
 
 
 @dr.syntax
-def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64, wrt=None):
+def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64, wrt=None,
+                        classify=None, idx=None, by_lane: bool = False, clip_colour: bool = True,
+                        tie_inside: bool = False):
     r""":func:`build_table` for a linear TF: each entry's [0, 1] is cut where the value crosses a control point
     (alpha and colour affine between), and each such affine piece into sub-pieces of optical depth at most
     :data:`PIECE_DEPTH` (their width from the piece's largest extinction, the larger of its control points'
@@ -166,10 +341,16 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     depth is in closed form (:func:`_mean_neg_log1m`), its colour by parts with the weights of
     :func:`_linear_weights` (4-point Gauss-Legendre of the transmittance, exact in its limit of small depth).
     review66 took 64 uniform cuts per entry (and the small-depth weights of a constant extinction, first
-    order where a cut held a steep ramp): 2 to 3.5 times review62's build time."""
-    idx, s_f, s_b = _entries(lo, hi, n, wrt)
+    order where a cut held a steep ramp): 2 to 3.5 times review62's build time.
+
+    ``tie_inside`` (the TF's derivatives, :func:`tf_tangents`, :func:`tf_adjoint`): the pieces' end opacities
+    clipped to [0, 1] with the derivative passed (:func:`clip01`): the end at a point of opacity 0 is
+    extrapolated to 0 there, or an ulp below, and Dr.Jit's clip gave it the derivative 0 (every piece next to
+    such a point lost its share: 5 to 25 % of that opacity's gradient, review159)."""
+    idx, s_f, s_b = _entries(lo, hi, n, wrt, idx)
+    width_e = dr.width(idx)
     d = s_b - s_f
-    classify = tf.eval
+    classify = tf.eval if classify is None else classify
     x = tf.points[:, 0].astype(np.float32)
     K = len(x)
     X = _const(x, wrt)
@@ -195,9 +376,12 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     u_end = mi.Float(end) * (1.0 / substeps)
     ib = dr.select(d == 0.0, mi.UInt32(K), mi.UInt32(0))  # the next break in ray order (none: a constant entry)
     rising = d > 0.0
-    tau = dr.zeros(mi.Float, n * n)
-    T = dr.full(mi.Float, 1.0, n * n)
-    C = dr.zeros(mi.Color3f, n * n)
+    tau = dr.zeros(mi.Float, width_e)
+    T = dr.full(mi.Float, 1.0, width_e)
+    C = dr.zeros(mi.Color3f, width_e)
+    # (clip_colour False: a colour that is a derivative, tf_tangents, whose build is linear in it)
+    clip_c = (lambda c: dr.clip(c, 0.0, 1.0)) if clip_colour else (lambda c: c)  # noqa: E731
+    clip_a = clip01 if tie_inside else (lambda a: dr.clip(a, 0.0, 1.0))  # noqa: E731
     while u < u_end:
         xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
         u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
@@ -208,29 +392,38 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
         u_next = _piece_end(u, u + wq, u_brk, u_end)
         c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
         c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
-        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-        a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+        c_a, c_b = clip_c(1.5 * c1 - 0.5 * c3), clip_c(1.5 * c3 - 0.5 * c1)
+        a_a, a_b = clip_a(1.5 * a1 - 0.5 * a3), clip_a(1.5 * a3 - 0.5 * a1)
         # a constant entry's opacity as the TF gives it (1.5 a - 0.5 a rounds: 1 - alpha, all that counts
         # near 1, moved by an ulp of alpha)
         a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
         width = u_next - u
-        mean = _mean_neg_log1m(a_a, a_b)
+        mean = _mean_neg_log1m(a_a, a_b, clip_a)
         # a sliver at an isolated opacity-1 point (see OPQ): at most the mean of -ln w over w from 0 to
         # float32's 2^-24, 1 + 24 ln 2. Not a constant entry (d = 0: one piece, whose opacity is the TF's at
         # its value, and q no interval of its)
         mean = dr.select((mean == dr.inf) & (d != 0.0) & ~dr.gather(mi.Bool, OPQ, q), SLIVER_MEAN, mean)
         dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
-        w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
+        w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean, clip=clip_a)
         C += T * (scale * (w_a * c_a + w_b * c_b))
         T *= e
         tau += dtau
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
     tau = mi.Float(dr.minimum(tau, 1e30))
-    return _tensor(idx, n, C, one_minus_exp(tau)), tau
+    # by_lane (tf_tangents, tf_adjoint): lane k's (C, alpha), lane k entry idx[k]
+    out = (C, one_minus_exp(tau)) if dr.hint(by_lane, mode="scalar") else _tensor(idx, n, C, one_minus_exp(tau))
+    return out, tau
 
 
-def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4):
+def clip01(a):
+    """``dr.clip(a, 0, 1)``'s value (bit for bit: ``a + (clip(a) - a)`` is exact, Sterbenz), with the derivative
+    1: for a piece's end opacity extrapolated from its quarter points, which lies in [0, 1] but for rounding (at a
+    point of opacity 0 it rounds to 0 or an ulp below, where Dr.Jit's clip gives the derivative 0)."""
+    return a + dr.detach(dr.clip(a, 0.0, 1.0) - a)
+
+
+def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4, clip=None):
     r"""``(w_a, w_b, scale, e^{-x})``: a piece of optical depth x = ``lw * mean`` whose opacity runs linearly
     from ``a_a`` to ``a_b`` (``lw`` its length in opacity units, ``mean`` that of :math:`-\ln(1 - \alpha)`,
     :func:`_mean_neg_log1m`) and colour from c_a to c_b adds :math:`T\,\mathrm{scale}\,(w_a c_a + w_b
@@ -246,7 +439,8 @@ def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4):
     :math:`e^{-\tau(t)} = 0` (opaque) the node adds nothing to w_b (not :math:`0 \cdot (1 - e^{-(\infty -
     \infty)})`, NaN)."""
     xs, ws = np.polynomial.legendre.leggauss(nodes)
-    aa, ab = dr.clip(a_a, 0.0, 1.0), dr.clip(a_b, 0.0, 1.0)
+    clip = (lambda a: dr.clip(a, 0.0, 1.0)) if clip is None else clip  # noqa: E731
+    aa, ab = clip(a_a), clip(a_b)
     wa = 1.0 - aa
     dw = aa - ab  # w_b - w_a
     lw = mi.Float(lw)
@@ -280,17 +474,18 @@ def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4):
     return W_a, W_b, dr.select(small, x, 1.0), dr.exp(-x)
 
 
-def _entries(lo: float, hi: float, n: int, wrt=None):
+def _entries(lo: float, hi: float, n: int, wrt=None, idx=None):
     """``(idx, s_f, s_b)`` of the table's n x n entries: s_f by row, s_b by column, over [lo, hi]. The data's
     range and the step are opaque values (kernel inputs, not literals): new data (a density fit) or a new f
     (params.update()) reuse the compiled kernel; the same float32 values as literals. ``wrt`` (``"lo"``,
     ``"hi"``): s_f and s_b carry the tangent of that end of the range (their values unchanged: an AD variable
-    of value 0 added)."""
-    idx = dr.arange(mi.UInt32, n * n)
+    of value 0 added); ``"tf"``: no tangent (the TF's arrays carry it, :func:`tf_tangents`). ``idx``: these
+    entries alone (``mi.UInt32``, row-major), in place of all n * n."""
+    idx = dr.arange(mi.UInt32, n * n) if idx is None else idx
     i, j = idx // n, idx % n
     step = dr.opaque(mi.Float, (hi - lo) / max(n - 1, 1))
     lo_f = dr.opaque(mi.Float, lo)
-    if wrt is not None:
+    if wrt is not None and wrt != "tf":
         if wrt not in ("lo", "hi"):
             raise ValueError(f"wrt must be 'lo' or 'hi' (got {wrt!r})")
         d_lo, d_hi = mi.Float(0.0), mi.Float(0.0)
@@ -372,7 +567,7 @@ def piece_cuts(tf, substeps: int = 64) -> int:
     return 1 if type(tf) is WindowTF else substeps
 
 
-def _mean_neg_log1m(a_a, a_b):
+def _mean_neg_log1m(a_a, a_b, clip=None):
     r"""The mean of :math:`-\ln(1 - \alpha)` over alpha running linearly from ``a_a`` to ``a_b`` (opacities
     in [0, 1]): with w = 1 - alpha, :math:`1 - (w_b\ln w_b - w_a\ln w_a)/(w_b - w_a)` (:math:`0\ln 0 = 0`);
     where the ends nearly agree, with the mean opacity m and :math:`r = (w_b - w_a)/(w_a + w_b)`, the series
@@ -380,7 +575,8 @@ def _mean_neg_log1m(a_a, a_b):
     :math:`10^{-12}` relatively; small opacities keep their relative accuracy through
     :func:`~rcq.optics.opacity.neg_log1m`). Elsewhere :math:`|w_b - w_a| \ge 0.1 (w_a + w_b)` bounds the
     float32 cancellation to a few 1e-7 relatively. Both ends opaque: +inf."""
-    aa, ab = dr.clip(a_a, 0.0, 1.0), dr.clip(a_b, 0.0, 1.0)
+    clip = (lambda a: dr.clip(a, 0.0, 1.0)) if clip is None else clip  # noqa: E731
+    aa, ab = clip(a_a), clip(a_b)
     wa, wb = 1.0 - aa, 1.0 - ab
     s = wa + wb
     r = dr.select(s > 0.0, (aa - ab) / dr.select(s > 0.0, s, 1.0), 0.0)
@@ -495,6 +691,44 @@ OPAQUE_SWITCH = 0.5
 OPAQUE_TAU = math.log(2.0)
 
 
+def _corner_indices(p, nx: int, ny: int):
+    """The four texel indices (row-major, ``ny`` rows of ``nx``) and bilinear weights of the texture position
+    ``p`` (detached), as a clamped bilinear texture reads them: (x0, y0), (x1, y0), (x0, y1), (x1, y1)."""
+    fx, fy = dr.fma(p.x, float(nx), -0.5), dr.fma(p.y, float(ny), -0.5)
+    x0f, y0f = dr.floor(fx), dr.floor(fy)
+    wx, wy = fx - x0f, fy - y0f
+    x0 = mi.Int32(x0f)
+    y0 = mi.Int32(y0f)
+    cx = [mi.UInt32(dr.clip(x0 + k, 0, nx - 1)) for k in (0, 1)]
+    cy = [mi.UInt32(dr.clip(y0 + k, 0, ny - 1)) for k in (0, 1)]
+    idx = (cy[0] * nx + cx[0], cy[0] * nx + cx[1], cy[1] * nx + cx[0], cy[1] * nx + cx[1])
+    W = ((1.0 - wx) * (1.0 - wy), wx * (1.0 - wy), (1.0 - wx) * wy, wx * wy)
+    return idx, W
+
+
+def _add_tf_delta(Z, p, nx: int, ny: int, rgba):
+    """``rgba`` plus the bilinear lookup of ``Z`` (4 per entry, value 0: the same bits) at the position ``p``,
+    its weights detached: the lookup's derivative by the table's entries (:meth:`PreintegrationTable.tf_carried`;
+    reverse mode gathers the adjoint into Z's gradient, forward mode reads Z's tangent)."""
+    idx, W = _corner_indices(dr.detach(p), nx, ny)
+    out = list(rgba)
+    for k in range(4):
+        z = dr.gather(mi.Vector4f, Z, idx[k])
+        for ch in range(4):
+            out[ch] = out[ch] + W[k] * z[ch]
+    return out
+
+
+def _tf_levels_tangent(tf, lo, hi, n, lengths, substeps, color, alpha, d_color, d_alpha, depth: bool):
+    """``(dE, d_tau)`` of the tables of these lengths, stacked (:func:`tf_tangents` of each)."""
+    dEs, dTs = [], []
+    for length in lengths:
+        dE, dT = tf_tangents(tf, lo, hi, n, length, d_color, d_alpha, substeps, color=color, alpha=alpha)
+        dEs.append(np.array(dE, np.float32))
+        dTs.append(np.array(dT, np.float32))
+    return mi.Float(np.concatenate(dEs)), (mi.Float(np.concatenate(dTs)) if depth else None)
+
+
 class PreintegrationTable:
     r"""The table and its bilinear lookup.
 
@@ -527,6 +761,8 @@ class PreintegrationTable:
         #: gradients (:meth:`attached`): whether the lookups carry derivatives, and of the range's ends
         self._attached, self._ends = False, None
         self._derivatives = None
+        #: the TF's gradients (:meth:`tf_carried`): (Z, Z_tau), zero-valued AD arrays of the entries
+        self._tf_delta = None
         tensor, tau = build_tables(tf, self.lo, self.hi, self.n, float(length_over_h), substeps)
         dr.eval(tensor, tau)
         self.texture = mi.Texture2f(tensor, use_accel=False, filter_mode=dr.FilterMode.Linear,
@@ -579,6 +815,9 @@ class PreintegrationTable:
             r, g, b, alpha = self._attached_rgba(s_f, s_b)
         else:
             r, g, b, alpha = self.texture.eval(self._position(s_f, s_b))
+        if self._tf_delta is not None:
+            r, g, b, alpha = _add_tf_delta(self._tf_delta[0], self._position(s_f, s_b), self.n, self.n,
+                                           (r, g, b, alpha))
         inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
         return mi.Color3f(r * inv, g * inv, b * inv), alpha
 
@@ -594,6 +833,59 @@ class PreintegrationTable:
         if out._ends is not None:
             out._derivatives = self.range_derivative_textures()
         return out
+
+    def _tf_lengths(self):
+        return [self.length_over_h]
+
+    def tf_carried(self, color, alpha, d_color=None, d_alpha=None):
+        r"""This table (its textures shared) with lookups that carry the derivative by its entries, for gradients
+        of a linear TF's control-point colours ``color`` and opacities ``alpha`` (the traversed arrays, at whose
+        values the table was built): each lookup adds the bilinear lookup, at its own weights, of ``Z`` (4 per
+        entry) and each depth read (:meth:`partial_depth`) the share of ``Z_tau`` (1 per entry) its log-sum-exp
+        gives each corner, both of value 0 (the same bits). Reverse mode: a replay gathers the adjoint of every
+        entry into their gradients, which :meth:`tf_gradient` carries to the points (:func:`tf_adjoint`).
+        Forward mode (``d_color``, ``d_alpha``: the arrays' tangents): Z's tangent is the entries' derivative
+        along them (:func:`tf_tangents`, one forward-mode build per table). Memory: 4 floats per entry (5 with
+        depths) for Z and as many for its gradient or tangent, a table's size, whatever the number of points."""
+        import copy
+
+        out = copy.copy(self)
+        rows = self.n * len(self._tf_lengths())
+        with dr.resume_grad():
+            Z = dr.zeros(mi.Float, rows * self.n * 4)
+            Zt = dr.zeros(mi.Float, rows * self.n) if self.depth is not None else None
+            dr.enable_grad(Z)
+            if Zt is not None:
+                dr.enable_grad(Zt)
+            if d_color is not None or d_alpha is not None:
+                K = self.tf.points.shape[0]
+                dc = dr.zeros(mi.Color3f, K) if d_color is None else mi.Color3f(dr.detach(d_color))
+                da = dr.zeros(mi.Float, K) if d_alpha is None else mi.Float(dr.detach(d_alpha))
+                dE, dT = _tf_levels_tangent(self.tf, self.lo, self.hi, self.n, self._tf_lengths(), self.substeps,
+                                            color, alpha, dc, da, Zt is not None)
+                dr.set_grad(Z, dE)
+                if Zt is not None:
+                    dr.set_grad(Zt, dT)
+        out._tf_delta = (Z, Zt, color, alpha)
+        return out
+
+    def tf_gradient(self):
+        """``(grad_color (K, 3), grad_alpha (K,))`` (NumPy): what the replay accumulated into the entries
+        (:meth:`tf_carried`) carried to the TF's points, summed over the tables (:func:`tf_adjoint`)."""
+        Z, Zt, color, alpha = self._tf_delta
+        with dr.resume_grad():
+            g = np.array(dr.grad(Z), np.float32)
+            gt = None if Zt is None else np.array(dr.grad(Zt), np.float32)
+        K = self.tf.points.shape[0]
+        gc, ga = np.zeros((K, 3)), np.zeros(K)
+        block, block_t = self.n * self.n * 4, self.n * self.n
+        for k, length in enumerate(self._tf_lengths()):
+            c, a = tf_adjoint(self.tf, self.lo, self.hi, self.n, length, mi.Float(g[k * block:(k + 1) * block]),
+                              None if gt is None else mi.Float(gt[k * block_t:(k + 1) * block_t]), self.substeps,
+                              color=color, alpha=alpha)
+            gc += c
+            ga += a
+        return gc, ga
 
     def range_derivative_textures(self):
         """``(D, D_tau)``: textures of :func:`range_derivatives` (8 channels, bilinear as the table; 2 channels,
@@ -669,7 +961,8 @@ class PreintegrationTable:
         ends = None if not self._attached or self._ends is None else self._end_offsets(s_f)
         p = self._position(s_f, s_b, ends)
         return _depth_lookup(self.depth, None if ends is None else self._derivatives[1], p, self._attached, ends,
-                             float(self.n), float(self.n), lambda p: (*self._cell(p), None))
+                             float(self.n), float(self.n), lambda p: (*self._cell(p), None),
+                             None if self._tf_delta is None else self._tf_delta[1])
 
 
 def _rgba_lookup(tex, dtex, p, ends, cell):
@@ -695,7 +988,7 @@ def _rgba_lookup(tex, dtex, p, ends, cell):
     return out
 
 
-def _depth_lookup(depth, dtex, p, attached: bool, ends, nx: float, ny: float, cell):
+def _depth_lookup(depth, dtex, p, attached: bool, ends, nx: float, ny: float, cell, tf_delta=None):
     r""":math:`-\ln(1 - \alpha)` of the bilinear lookup at the table position ``p`` of the depth texture
     ``depth`` (``nx`` by ``ny`` texels), from its entries' depths by a log-sum-exp
     (:meth:`PreintegrationTable._depth`, and :meth:`LeveledTable._depth` in a level's rows). Attached: the
@@ -715,6 +1008,12 @@ def _depth_lookup(depth, dtex, p, attached: bool, ends, nx: float, ny: float, ce
     for w_k, t_k in zip(W, t, strict=True):
         S += dr.select(w_k > 0.0, w_k * dr.exp(m - t_k), 0.0)
     out = m - dr.log(S)
+    if tf_delta is not None:  # the derivative by the entries' depths (tf_carried): W_k e^{m - tau_k} / S each
+        idx, _ = _corner_indices(dr.detach(pd), int(nx), int(ny))
+        inv = dr.rcp(S)
+        for w_k, t_k, i_k in zip(W, t, idx, strict=True):
+            we = dr.detach(dr.select(w_k > 0.0, w_k * dr.exp(m - t_k), 0.0) * inv)
+            out = out + we * dr.gather(mi.Float, tf_delta, i_k)
     if not attached:
         return out
     # (a corner of weight 0 enters the slope at most as e^0: its one-sided derivative where p lies on its edge)
@@ -796,8 +1095,10 @@ class LeveledTable:
         self.levels = [PreintegrationTable(tf, lo, hi, n, length_over_h * 2.0 ** -k, substeps) for k in range(count)]
         self.count, self.n, self.lo, self.hi = int(count), int(n), float(lo), float(hi)
         self.tf, self.substeps = tf, int(substeps)
-        #: gradients (:meth:`attached`), as PreintegrationTable's
+        #: gradients (:meth:`attached`, :meth:`tf_carried`), as PreintegrationTable's
         self._attached, self._ends, self._derivatives = False, None, None
+        self._tf_delta = None
+        self.length_over_h = float(length_over_h)
         base = self.levels[0]
         self.texture = base.texture  # the skipping flags' (rcq.march.skip._zero_corner)
         stack = np.concatenate([np.asarray(t.texture.tensor(), np.float32) for t in self.levels], axis=0)
@@ -843,6 +1144,17 @@ class LeveledTable:
         level's entries' derivatives (:meth:`range_derivative_textures`). Before, the stack's lookup took
         Dr.Jit's texture derivative (the four-corner sum) and held the range."""
         return PreintegrationTable.attached(self, lo_src, hi_src)
+
+    def _tf_lengths(self):
+        return [t.length_over_h for t in self.levels]
+
+    def tf_carried(self, color, alpha, d_color=None, d_alpha=None) -> "LeveledTable":
+        """:meth:`PreintegrationTable.tf_carried` of every level (Z over the stack's rows)."""
+        return PreintegrationTable.tf_carried(self, color, alpha, d_color, d_alpha)
+
+    def tf_gradient(self):
+        """:meth:`PreintegrationTable.tf_gradient`, summed over the levels."""
+        return PreintegrationTable.tf_gradient(self)
 
     def range_derivative_textures(self):
         """``(D, D_tau)``: :meth:`PreintegrationTable.range_derivative_textures` of every level, stacked along
@@ -894,6 +1206,9 @@ class LeveledTable:
                     r, g, b, alpha = table._attached_rgba(s_f, s_b, level)
                 else:
                     r, g, b, alpha = table.stack.eval(table._position(s_f, s_b, level))
+                if table._tf_delta is not None:
+                    r, g, b, alpha = _add_tf_delta(table._tf_delta[0], table._position(s_f, s_b, level), table.n,
+                                                   table.n * table.count, (r, g, b, alpha))
                 inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
                 return mi.Color3f(r * inv, g * inv, b * inv), alpha
 
@@ -914,7 +1229,8 @@ class LeveledTable:
         ends = None if not self._attached or self._ends is None else self._end_offsets(s_f)
         p = self._position(s_f, s_b, level, ends)
         return _depth_lookup(self.depth, None if ends is None else self._derivatives[1], p, self._attached, ends,
-                             float(self.n), float(self.n * self.count), lambda p: self._cell(p, level))
+                             float(self.n), float(self.n * self.count), lambda p: self._cell(p, level),
+                             None if self._tf_delta is None else self._tf_delta[1])
 
 
 def level_count(samples_per_voxel: float, f_max: float = 64.0) -> int:
