@@ -134,7 +134,46 @@ def exact_hits(scene) -> list:
             else:
                 M64 = M.astype(np.float64)
                 out.append((ptr, "disk", (c, np.cross(M64[:3, 0], M64[:3, 1]))))
-    return out
+    if not LOST_BY_SCENE:
+        return Refiners(out)
+    return Refiners(out, exits=any(kind in ("sphere", "capped") for _, kind, _ in out),
+                    gaps=any(sh.class_name() not in _ONE_CROSSING for sh in shapes))
+
+
+#: review173: each scene's walks carry only the lost crossings its shapes can need (:class:`Refiners`); False: all of
+#: review161's in every scene, for the benchmarks' before
+LOST_BY_SCENE = True
+
+
+#: the shapes that a line crosses at most once each way (a sphere's and a cylinder's quadric, a disk's plane: the near
+#: root, then the far one), whatever their normals' orientation: review161's lost re-entry, a second exit of the shape
+#: left last, cannot be one of theirs (:class:`Refiners`' ``gaps``)
+_ONE_CROSSING = ("Sphere", "Cylinder", "Disk")
+
+
+class Refiners(list):
+    """:func:`exact_hits`' table, and which of review161's lost crossings its scene can need, decided when the walks
+    are traced so that a scene's kernel holds only those (review173):
+
+    ``exits``: some refiner knows a convex solid's exit (a sphere, a capped cylinder: :func:`exact_t`'s ``far``);
+    without one ``far`` is -inf at every hit, and the walks carry none (:func:`skipped_exit` and :func:`lost_exit_end`
+    then reduce to review152's rule exactly).
+
+    ``gaps``: some medium-transition shape can be left twice along a line with no entry between (a mesh: a U, a
+    torus, or any other shape Mitsuba draws); without one, :func:`_lost_crossings`' lost entry is left out. A
+    sphere, a cylinder and a disk are crossed at most once each way along the camera ray's line, so their gap
+    between two exits has no length: the walk's second exit of the one it left last (its spawned origin rounded
+    back inside) takes that same float64 root, clamped to the last hit (:func:`_exact`), and the piece it gave
+    was empty, ``[last, last]``."""
+
+    def __init__(self, rows, exits: bool = True, gaps: bool = True):
+        super().__init__(rows)
+        self.exits, self.gaps = exits, gaps
+
+
+def _exits(refiners) -> bool:
+    """Whether the walk with ``refiners`` carries convex solids' exits (:class:`Refiners`' ``exits``)."""
+    return refiners is not None and LOST_CROSSINGS and getattr(refiners, "exits", True)
 
 
 def _triangle(mesh, prim, active, o64, d64):
@@ -323,17 +362,19 @@ LOST_CROSSINGS = True
 
 def _crossing_state(refiners, Ft, width):
     """The walks' state for :func:`skipped_exit`'s ``far`` and :func:`crossed_again`: the last convex solid's exit
-    (-inf: none known), the last hit's shape and whether it entered (constants without ``refiners``: Mitsuba's own
-    walk, volpath's, has neither)."""
-    return Ft(-dr.inf), dr.zeros(mi.ShapePtr, width), mi.Bool(False)
+    (-inf: none known; None where no refiner knows one, :func:`_exits`), the last hit's shape and whether it entered
+    (constants without ``refiners``: Mitsuba's own walk, volpath's, has neither)."""
+    return (Ft(-dr.inf) if _exits(refiners) else None), dr.zeros(mi.ShapePtr, width), mi.Bool(False)
 
 
 def _crossing_next(live, far, far_hit, last_shape, si, last_in, hit_in):
-    """:func:`_crossing_state` after a hit (``far_hit``: :func:`_exact`'s ``far``, None without refiners)."""
-    if far_hit is None or not LOST_CROSSINGS:
+    """:func:`_crossing_state` after a hit (``far_hit``: :func:`_exact`'s ``far``, None where the walk carries none;
+    ``hit_in``: :func:`_lost_crossings`' ``entering``, None without lost crossings)."""
+    if hit_in is None:
         return far, last_shape, last_in
-    return (dr.select(live, far_hit, far), dr.select(live, si.shape, last_shape),
-            dr.select(live, hit_in, last_in))
+    if far is not None:
+        far = dr.select(live, far_hit, far)
+    return far, dr.select(live, si.shape, last_shape), dr.select(live, hit_in, last_in)
 
 
 def _lost_crossings(refiners, table, si, d, valid, current, last_shape, last_in):
@@ -341,11 +382,14 @@ def _lost_crossings(refiners, table, si, d, valid, current, last_shape, last_in)
     :func:`crossed_again`: ``lost_exit`` where the hit enters the shape it entered last while the walk is in a
     medium (the piece ends at the last hit), ``lost_entry`` where it leaves the shape it left last, into no medium,
     and that shape's interior is one of the walk's media (a piece of it from the last hit to here). Both False
-    without ``refiners`` (volpath's walk)."""
+    without ``refiners`` (volpath's walk; ``entering`` None then), and ``lost_entry`` where no shape can have a gap
+    (:class:`Refiners`' ``gaps``: spheres, cylinders and disks alone; review173)."""
     if refiners is None or not LOST_CROSSINGS:
-        return mi.Bool(False), mi.Bool(False), mi.Bool(False)
+        return None, mi.Bool(False), mi.Bool(False)
     hit_in, again = crossed_again(si, d, valid, last_shape, last_in)
     lost_exit = again & hit_in & (current >= 0)
+    if not getattr(refiners, "gaps", True):
+        return hit_in, lost_exit, mi.Bool(False)
     lost_entry = again & ~hit_in & (current < 0) & (next_medium(table, si, -d, current) >= 0)
     return hit_in, lost_exit, lost_entry
 
