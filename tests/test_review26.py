@@ -354,13 +354,13 @@ def test_a_resumed_sweeps_time_left_is_at_the_pace_of_its_renders_not_of_its_kep
     scene, out, lines = rcq.scenes.path("iso.xml"), str(tmp_path / "out"), []
     kw = {"defines": {"res": "16"}, "spp": 1, "progress": lines.append}
     sweep.run_sweep(scene, [("samples_per_voxel", ["1", "2"])], out, **kw)
-    calls, real = [], sweep.time_left
+    calls, real = [], sweep.cost_time_left  # (review174: the time left by each job's cost)
 
-    def recording(elapsed, done, total):
-        calls.append((done, total))
-        return real(elapsed, done, total)
+    def recording(times, costs, left_costs):
+        calls.append((len(times), len(times) + len(left_costs)))  # (renders done, of those and the rest)
+        return real(times, costs, left_costs)
 
-    monkeypatch.setattr(sweep, "time_left", recording)
+    monkeypatch.setattr(sweep, "cost_time_left", recording)
     lines.clear()
     sweep.run_sweep(scene, [("samples_per_voxel", ["1", "2", "4", "8"])], out, **kw)
     assert calls == [(0, 3), (0, 2), (1, 2), (2, 2)], calls

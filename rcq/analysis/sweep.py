@@ -1116,6 +1116,9 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         "changed)"
                     progress(f"reference {config_name(reference)}: {out['warm']:.3f} s{changed}")
             t_start, rendered = time.perf_counter(), 0  # rendered by this run: the pace of the rest (not the kept)
+            roles = cost_defines(scene_path)  # the defines a job's samples are in proportion to
+            costs = [job_cost(sp, roles) for sp in specs]
+            took, took_costs, finished, t_last = [], [], set(), t_start  # the renders' wall times and costs
             with bars.bar(len(todo), "sweep") as bar:
                 starting = lambda j: bar.set_postfix_str(config_name(configs[todo[j]]))  # noqa: E731
                 for n, (j, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
@@ -1155,12 +1158,19 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         if medium is not None:
                             state += f" ({medium:.3g} over the medium's pixels)"
                     del img, out
-                    elapsed = time.perf_counter() - t_start
+                    now = time.perf_counter()
+                    elapsed = now - t_start
+                    finished.add(j)
+                    if not record["kept"]:  # a kept image's time is not a render's
+                        took.append(now - t_last)
+                        took_costs.append(costs[j])
+                    t_last = now
                     bar.update(1)
                     # the time left at this run's pace of renders (review26: kept images counted as renders, a
-                    # resumed sweep of 100 kept said "about 10 s left" after its first render of 10 s, of 100)
-                    progress(f"[{n}/{len(todo)}] {name}: {state}; {elapsed:.0f} s elapsed"
-                             f"{time_left(elapsed, rendered, rendered + len(todo) - n)}")
+                    # resumed sweep of 100 kept said "about 10 s left" after its first render of 10 s, of 100),
+                    # each job left by its expected cost (review174: the mean pace ran low as f rose)
+                    left = cost_time_left(took, took_costs, [costs[k] for k in range(len(specs)) if k not in finished])
+                    progress(f"[{n}/{len(todo)}] {name}: {state}; {elapsed:.0f} s elapsed{left}")
     except BaseException as exc:  # Ctrl-C, a full disk: say what is stored (a rerun keeps it)
         done = sum(r is not None and "skipped" not in r for r in records)
         if no_space(exc):
@@ -1248,14 +1258,133 @@ def _unchanged(scene_path: str, data: dict, key: dict) -> None:
                              "earlier content; run the command again to resume (those are rendered again)")
 
 
+def _duration(s: float) -> str:
+    return f"{s:.0f} s" if s < 120 else f"{s / 60:.0f} min" if s < 7200 else f"{s / 3600:.1f} h"
+
+
+def _span(lo: float, hi: float) -> str:
+    """``"20 s"`` where ``lo`` and ``hi`` say the same (within 25 %, or the same when written), else ``"20 to
+    40 s"`` (``"50 s to 3 min"`` across units)."""
+    a, b = _duration(lo), _duration(hi)
+    if a == b or hi <= 1.25 * lo:
+        return _duration((lo + hi) / 2)
+    ua, ub = a.split()[1], b.split()[1]
+    return f"{a.split()[0]} to {b}" if ua == ub else f"{a} to {b}"
+
+
 def time_left(elapsed: float, done: int, total: int) -> str:
     """``", about 2 min left"``: the time the ``total - done`` still to do take at the pace so far (review20:
-    a sweep's or an orbit's lines said how many were done, not how long the rest would take); "" at the end."""
+    a sweep's or an orbit's lines said how many were done, not how long the rest would take); "" at the end.
+    For jobs of one cost (an orbit's frames); a sweep's jobs of different costs: :func:`cost_time_left`."""
     if done >= total or done <= 0:
         return ""
     left = elapsed / done * (total - done)
-    text = f"{left:.0f} s" if left < 120 else f"{left / 60:.0f} min" if left < 7200 else f"{left / 3600:.1f} h"
-    return f", about {text} left"
+    return f", about {_duration(left)} left"
+
+
+#: Student's t's 97.5 % quantile by degrees of freedom (0 unused; from 30 on, the normal's 1.96)
+_T975 = (np.nan, 12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+         2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
+         2.045, 1.96)
+
+
+def estimate_left(times, costs, left_costs) -> tuple[float, float] | None:
+    """The seconds the jobs of expected costs ``left_costs`` still take, as ``(low, high)``, from the jobs done
+    (their ``times`` in seconds and expected ``costs``, in any unit: :func:`job_cost`); None with none done or
+    none left. Each job is taken to cost ``a + b * cost`` seconds (a: what every job pays, loading its scene,
+    writing its images; b: the time per unit of cost), ``a, b >= 0`` fitted by least squares to the jobs done
+    (review174: the mean pace of a sweep whose later values of samples_per_voxel cost more said "about 1 s
+    left" at 11 of 14 with more than 6 s to go). The range: where the jobs done have one cost alone (or two),
+    ``a`` and ``b`` cannot be told apart: from all of it per job (the mean pace) to all of it per unit of cost
+    (the pace per unit of cost) and the fit between; from three on, the fit's 95 % prediction interval
+    (Student's t of n - 2 degrees of freedom times its standard deviation: the residuals' variance times
+    ``x0' (X'X)^-1 x0`` for the fit's own error and once per job left for the jobs' own scatter), within the
+    two paces: every ``a, b >= 0`` that sums to the time the jobs done took says a time left between them
+    (it is linear along that line, and a = 0, b = 0 are its ends)."""
+    t, c, rest = (np.asarray(v, dtype=np.float64) for v in (times, costs, left_costs))
+    n, m = t.size, rest.size
+    if n == 0 or m == 0:
+        return None
+    per_job = float(t.mean() * m)
+    per_cost = float(t.sum() / c.sum() * rest.sum()) if c.sum() > 0 else per_job
+    if np.ptp(c) <= 1e-9 * max(float(np.abs(c).max()), 1e-300):  # one cost: a and b cannot be told apart
+        return min(per_job, per_cost), max(per_job, per_cost)
+    X = np.stack([np.ones(n), c], axis=1)
+    a, b = np.linalg.lstsq(X, t, rcond=None)[0]
+    if a < 0:  # no negative time per job: all of it per unit of cost
+        a, b = 0.0, float(t @ c / (c @ c))
+    elif b < 0:  # the time falls with the cost: the mean pace
+        a, b = float(t.mean()), 0.0
+    x0 = np.array([m, rest.sum()])
+    point = float(a * m + b * rest.sum())
+    if n < 3:
+        return min(point, per_job, per_cost), max(point, per_job, per_cost)
+    resid = t - X @ np.array([a, b])
+    var = float(resid @ resid) / (n - 2) * (float(x0 @ np.linalg.solve(X.T @ X, x0)) + m)
+    half = _T975[min(n - 2, len(_T975) - 1)] * np.sqrt(var)
+    low, high = min(per_job, per_cost), max(per_job, per_cost, point)
+    return min(max(point - half, low), high), max(min(point + half, high), low)
+
+
+def cost_time_left(times, costs, left_costs) -> str:
+    """``", about 20 s left"`` or ``", about 20 to 40 s left"``: :func:`estimate_left` said as
+    :func:`time_left` says it; "" at the end."""
+    got = estimate_left(times, costs, left_costs)
+    if got is None:
+        return ""
+    return f", about {_span(*got)} left"
+
+
+#: the scene's properties a job's samples are in proportion to (the steps along each ray, the pixels, the
+#: samples per pixel)
+COST_PROPERTIES = ("samples_per_voxel", "width", "height", "sample_count")
+
+
+def cost_defines(scene_path: str) -> dict:
+    """The scene's defines that fill in :data:`COST_PROPERTIES`: a define -> the properties it fills in (the
+    bundled scenes' ``res`` -> width and height, ``f`` -> samples_per_voxel, ``spp`` -> sample_count), read
+    from the XML and the XML files it includes (``<integer name="width" value="$res"/>``)."""
+    from rcq.io.scene import scene_files
+
+    found: dict = {}
+    try:
+        files = [scene_path] + [f for f in scene_files(scene_path, {}) if f.lower().endswith(".xml")]
+    except Exception:  # noqa: BLE001 - an estimate's detail: without it each define counts 1
+        files = [scene_path]
+    pattern = re.compile(r'<\w+\s+(?:name="(\w+)"\s+value="\$(\w+)"|value="\$(\w+)"\s+name="(\w+)")')
+    for f in dict.fromkeys(files):
+        try:
+            with open(f, encoding="utf-8", errors="replace") as fh:
+                text = fh.read()
+        except OSError:
+            continue
+        for m in pattern.finditer(text):
+            prop, name = (m.group(1), m.group(2)) if m.group(1) else (m.group(4), m.group(3))
+            if prop in COST_PROPERTIES:
+                found.setdefault(name, []).append(prop)
+    return found
+
+
+def job_cost(spec: dict, defines: dict | None = None) -> float:
+    """A sweep's job's expected cost, relative (its samples): ``samples_per_voxel`` (the steps along each ray;
+    a raycast option or a define that fills it in) times the pixels and samples per pixel its defines ask for
+    (``defines``: :func:`cost_defines`; the bundled scenes' ``res`` twice, width and height) times the sweep's
+    ``spp`` (where given, the scene's sample_count is not used); a value not given (or not a number) counts 1.
+    What these leave out (a TF, an order) is the fit's scatter in :func:`estimate_left`."""
+    factors = [spec.get("opts", {}).get("samples_per_voxel"), spec.get("spp")]
+    for name, value in (spec.get("scene_defs") or {}).items():
+        for prop in (defines or {}).get(name, ()):
+            if not (prop == "sample_count" and spec.get("spp") is not None):
+                factors.append(value)
+    cost = 1.0
+    for value in factors:
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            continue
+        if np.isfinite(v) and v > 0:
+            cost *= v
+    return cost
 
 
 def _defs_key(scene_defs: dict) -> tuple:
