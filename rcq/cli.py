@@ -930,6 +930,8 @@ def cmd_fit(args) -> int:
     path = _scene_file(args.scene)
     opts = _raycast(args, path)
     start = args.start if args.start in ("flat", "scene") else _fit_start(args.start)
+    from rcq.analysis.sweep import time_left
+
     say, t0, seen = _say(args), time.perf_counter(), {"n": 0, "said": time.perf_counter()}
     every = max(1, args.iterations // 10)  # a line each tenth of the way (or 30 s): a log shows how far it is
     with progress.bar(args.iterations, "fit", unit="iteration") as bar:
@@ -938,9 +940,14 @@ def cmd_fit(args) -> int:
             bar.update()
             seen["n"] += 1
             n, now = seen["n"], time.perf_counter()
+            if n == 1:  # the first iteration loads the scene and compiles the kernels: the later ones' pace
+                seen["first"] = now
             if n % every == 0 or n == args.iterations or now - seen["said"] >= 30:
                 seen["said"] = now
-                say(f"[{n}/{args.iterations}] loss {loss:.3g}; {now - t0:.0f} s elapsed")
+                # the time left at the pace of the iterations since the first (review174: no estimate, a log
+                # of a 500-iteration fit said how far it was, not how long the rest would take)
+                left = time_left(now - seen["first"], n - 1, args.iterations - 1)
+                say(f"[{n}/{args.iterations}] loss {loss:.3g}; {now - t0:.0f} s elapsed{left}")
 
         out = run_fit(path, args.targets, args.output, poses=args.poses,
                       defines=_defines(args.define), raycast_options=opts,

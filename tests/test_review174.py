@@ -136,3 +136,36 @@ def test_a_sweeps_lines_with_a_fake_clock_say_the_time_its_costlier_renders_take
     for m, left in zip(said[2:4], truth[2:], strict=True):  # one number, the truth's to rounding
         assert m.group(3) is None and abs(int(m.group(2)) - left) <= 0.5 + 1e-9, (m.group(0), left)
     assert said[4].group(1) is None  # the last: nothing left
+
+
+def test_a_fits_lines_say_the_time_left_at_the_pace_after_its_first_iteration(tmp_path, capsys, monkeypatch):
+    """``rcq fit demo target.exr --iterations 20 -o DIR > fit.log`` on a fake clock: the first iteration takes
+    10 s (the scene's load, the kernels' compilation), each later one 1 s. Its lines said ``[k/20] loss L; S
+    s elapsed`` and nothing of the time left (a 500-iteration fit: how far, not how long). Now each line but
+    the last ends in the time the rest take at the pace since the first: after 2 of 20 (11 s elapsed) "about
+    18 s left", 18 s to go (the mean pace, 5.5 s an iteration, would say 99 s); after 10, "about 10 s left"."""
+    import rcq.analysis.fit as fit
+
+    clock = [500.0]
+    fake = types.SimpleNamespace(perf_counter=lambda: clock[0], monotonic=lambda: clock[0], sleep=lambda s: None)
+
+    def run_fit(path, targets, output, *, iterations, progress, **kw):
+        for i in range(iterations):
+            clock[0] += 10.0 if i == 0 else 1.0
+            progress(1.0 / (i + 1))
+        res = types.SimpleNamespace(keys=["tf.values"], seconds_per_iteration=lambda: 1.0, loss=[1.0, 0.05],
+                                    psnr_db=[10.0, 30.0])
+        return {"result": res, "tf": str(tmp_path / "tf.json"), "loss": str(tmp_path / "loss.png")}
+
+    monkeypatch.setattr(fit, "run_fit", run_fit)
+    monkeypatch.setattr(cli, "time", fake)
+    target = tmp_path / "target.exr"
+    target.write_bytes(b"")  # not read: the fit is the fake's
+    assert cli.main(["fit", "demo", str(target), "--iterations", "20", "-o", str(tmp_path / "fit")]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
+    assert [ln.split("]")[0] + "]" for ln in lines] == [f"[{k}/20]" for k in range(2, 21, 2)], lines
+    for ln in lines[:-1]:
+        k = int(ln[1:].split("/")[0])
+        elapsed, to_go = 10 + (k - 1), 20 - k  # seconds on the fake clock, and of the iterations left
+        assert ln.endswith(f"; {elapsed} s elapsed, about {to_go} s left"), ln
+    assert lines[-1].endswith("; 29 s elapsed"), lines[-1]

@@ -242,7 +242,7 @@ def test_a_fit_says_how_far_it_is_in_a_log(tmp_path, capsys):
     assert cli.main(argv) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
     assert [ln.split("]")[0] + "]" for ln in lines] == [f"[{k}/20]" for k in range(2, 21, 2)], lines
-    assert all(" loss " in ln and ln.endswith("s elapsed") for ln in lines)
+    assert all(" loss " in ln and ln.endswith("s left") for ln in lines[:-1]) and lines[-1].endswith("s elapsed")
     assert cli.main(argv + ["-q"]) == 0
     assert not [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
 
