@@ -93,10 +93,7 @@ def test_a_jobs_expected_cost_is_its_samples():
     ``$spp``: f=4 at res=8 (64 pixels) with the sweep's spp 2 costs 4 x 64 x 2 = 512, res=16 four times that;
     a raycast option samples_per_voxel=3 (``--param samples_per_voxel=3``) 3; the sweep's spp given, the
     scene's spp define is not used; what is not a number (a TF's name) or not a cost counts 1."""
-    import importlib.resources
-
-    iso = str(importlib.resources.files("rcq.scenes") / "iso.xml")
-    roles = cost_defines(iso)
+    roles = cost_defines(_iso())
     assert roles == {"f": ["samples_per_voxel"], "res": ["width", "height"], "spp": ["sample_count"]}
     spec = {"opts": {"tf": "fog.json"}, "spp": 2, "scene_defs": {"res": "8", "f": "4", "spp": "16"}}
     assert job_cost(spec, roles) == 512
@@ -169,3 +166,37 @@ def test_a_fits_lines_say_the_time_left_at_the_pace_after_its_first_iteration(tm
         elapsed, to_go = 10 + (k - 1), 20 - k  # seconds on the fake clock, and of the iterations left
         assert ln.endswith(f"; {elapsed} s elapsed, about {to_go} s left"), ln
     assert lines[-1].endswith("; 29 s elapsed"), lines[-1]
+
+
+def test_a_sweeps_bar_on_a_terminal_says_the_time_left_by_cost_not_tqdms_mean_pace(tmp_path, capsys, monkeypatch):
+    """The same fake-clock sweep (f=0.5,1,2,4,8, 0.5 + f s a render) with its bar drawn (a terminal): tqdm's
+    own ``[elapsed<remaining, rate]`` was the mean pace of its steps (the same low figure the lines gave).
+    Now the bar has no tqdm estimate and its postfix carries the lines' (``f-4; about 13 s left``)."""
+    import rcq.analysis.sweep as sweep
+    from rcq.analysis import progress
+
+    clock = [1000.0]
+    real = sweep.render_combination
+
+    def render(spec):
+        out = real(spec)
+        clock[0] += 0.5 + float(spec["scene_defs"]["f"])
+        return out
+
+    monkeypatch.setattr(sweep, "render_combination", render)
+    monkeypatch.setattr(sweep, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
+    progress.configure(True)
+    try:
+        sweep.run_sweep(_iso(), [("f", ["0.5", "1", "2", "4", "8"])],
+                        str(tmp_path / "sw"), defines={"res": "8"}, progress=progress.say)
+    finally:
+        progress.configure(False)
+    err = capsys.readouterr().err.split("differences:")[0]  # the sweep's bar (the differences' bar keeps tqdm's)
+    assert "f-4; about 13 s left" in err, err  # the next name and the time left after 3 of 5
+    assert "<" not in err and "render/s" not in err and "s/render" not in err, err  # no tqdm estimate nor rate
+
+
+def _iso() -> str:
+    import rcq.scenes
+
+    return rcq.scenes.path("iso.xml")

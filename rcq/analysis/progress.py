@@ -46,7 +46,7 @@ def enabled() -> bool:
 
 
 class _Bar:
-    def __init__(self, total, desc, unit, waiting=" (working on the next)"):
+    def __init__(self, total, desc, unit, waiting=" (working on the next)", eta=True):
         global _open
         from tqdm import tqdm
 
@@ -56,6 +56,8 @@ class _Bar:
             sized = False
         # A terminal that reports no size (a bare pty) gets 80x24: tqdm would draw nothing.
         width = {"dynamic_ncols": True} if sized else {"ncols": 80, "nrows": 24}
+        if not eta:  # the caller says the time left in its postfix (tqdm's is the mean pace of its steps)
+            width["bar_format"] = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]"
         self._tqdm = tqdm(total=total, desc=desc, unit=unit, disable=not _enabled or _open > 0, file=sys.stderr,
                           leave=False, **width)
         self._desc, self._unit, self._total, self._waiting = desc, unit, total, waiting
@@ -139,10 +141,13 @@ def closing():
             b.close()
 
 
-def bar(total: int | None, desc: str, unit: str = "render", waiting: str = " (working on the next)") -> _Bar:
+def bar(total: int | None, desc: str, unit: str = "render", waiting: str = " (working on the next)",
+        eta: bool = True) -> _Bar:
     """A tqdm bar (silent when bars are off or another is open); a context manager with ``update()``.
-    ``waiting``: what the heartbeat line adds (a step still running)."""
-    return _Bar(total, desc, unit, waiting)
+    ``waiting``: what the heartbeat line adds (a step still running); ``eta=False``: no tqdm's time left (its
+    steps' mean pace) nor rate, where the caller's postfix says the time left by each step's cost (a sweep,
+    review174)."""
+    return _Bar(total, desc, unit, waiting, eta)
 
 
 @contextlib.contextmanager

@@ -1119,8 +1119,9 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
             roles = cost_defines(scene_path)  # the defines a job's samples are in proportion to
             costs = [job_cost(sp, roles) for sp in specs]
             took, took_costs, finished, t_last = [], [], set(), t_start  # the renders' wall times and costs
-            with bars.bar(len(todo), "sweep") as bar:
-                starting = lambda j: bar.set_postfix_str(config_name(configs[todo[j]]))  # noqa: E731
+            said_left = [""]  # the latest time left, beside the bar's next name (tqdm's own: the mean pace)
+            with bars.bar(len(todo), "sweep", eta=False) as bar:
+                starting = lambda j: bar.set_postfix_str(config_name(configs[todo[j]]) + said_left[0])  # noqa: E731
                 for n, (j, out) in enumerate(ex.run(render_combination, specs, starting=starting), 1):
                     i = todo[j]
                     config, name, old, key = configs[i], config_name(configs[i]), olds[i], out["key"]
@@ -1170,6 +1171,8 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                     # resumed sweep of 100 kept said "about 10 s left" after its first render of 10 s, of 100),
                     # each job left by its expected cost (review174: the mean pace ran low as f rose)
                     left = cost_time_left(took, took_costs, [costs[k] for k in range(len(specs)) if k not in finished])
+                    said_left[0] = left.replace(", about", "; about")
+                    bar.set_postfix_str(said_left[0][2:])
                     progress(f"[{n}/{len(todo)}] {name}: {state}; {elapsed:.0f} s elapsed{left}")
     except BaseException as exc:  # Ctrl-C, a full disk: say what is stored (a rerun keeps it)
         done = sum(r is not None and "skipped" not in r for r in records)
