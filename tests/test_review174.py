@@ -171,7 +171,8 @@ def test_a_fits_lines_say_the_time_left_at_the_pace_after_its_first_iteration(tm
 def test_a_sweeps_bar_on_a_terminal_says_the_time_left_by_cost_not_tqdms_mean_pace(tmp_path, capsys, monkeypatch):
     """The same fake-clock sweep (f=0.5,1,2,4,8, 0.5 + f s a render) with its bar drawn (a terminal): tqdm's
     own ``[elapsed<remaining, rate]`` was the mean pace of its steps (the same low figure the lines gave).
-    Now the bar has no tqdm estimate and its postfix carries the lines' (``f-4; about 13 s left``)."""
+    Now the bar has no tqdm estimate and its postfix carries the lines' (``3/5 [00:00, about 13 s left]``, where
+    it showed the name of the render just done)."""
     import rcq.analysis.sweep as sweep
     from rcq.analysis import progress
 
@@ -192,7 +193,8 @@ def test_a_sweeps_bar_on_a_terminal_says_the_time_left_by_cost_not_tqdms_mean_pa
     finally:
         progress.configure(False)
     err = capsys.readouterr().err.split("differences:")[0]  # the sweep's bar (the differences' bar keeps tqdm's)
-    assert "f-4; about 13 s left" in err, err  # the next name and the time left after 3 of 5
+    # each count with the time left it gives
+    assert re.search(r"3/5 \[[^]]*about 13 s left\]", err) and re.search(r"4/5 \[[^]]*about 9 s left\]", err), err
     assert "<" not in err and "render/s" not in err and "s/render" not in err, err  # no tqdm estimate nor rate
 
 

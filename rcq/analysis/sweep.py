@@ -1166,13 +1166,13 @@ def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, 
                         took.append(now - t_last)
                         took_costs.append(costs[j])
                     t_last = now
-                    bar.update(1)
                     # the time left at this run's pace of renders (review26: kept images counted as renders, a
                     # resumed sweep of 100 kept said "about 10 s left" after its first render of 10 s, of 100),
                     # each job left by its expected cost (review174: the mean pace ran low as f rose)
                     left = cost_time_left(took, took_costs, [costs[k] for k in range(len(specs)) if k not in finished])
                     said_left[0] = left.replace(", about", "; about")
-                    bar.set_postfix_str(said_left[0][2:])
+                    bar.set_postfix_str(said_left[0][2:])  # drawn by this step's update, with its count
+                    bar.update(1)
                     progress(f"[{n}/{len(todo)}] {name}: {state}; {elapsed:.0f} s elapsed{left}")
     except BaseException as exc:  # Ctrl-C, a full disk: say what is stored (a rerun keeps it)
         done = sum(r is not None and "skipped" not in r for r in records)
