@@ -35,6 +35,7 @@ import dataclasses
 import json
 import math
 import warnings
+import weakref
 
 import drjit as dr
 import mitsuba as mi
@@ -2547,8 +2548,11 @@ class VolumeRenderer:
                 return None, None
         plan = self.plan(scene)
         grid = plan.grid
-        if getattr(self, "_compact_grid", None) is not grid:  # the grid's first gradient: through AD (see below)
-            self._compact_grid = grid
+        seen = getattr(self, "_compact_grid", None)
+        if seen is None or seen() is not grid:  # the grid's first gradient: through AD (see below)
+            # (a weak reference: an integrator given to mi.render of several scenes held the last TF scene's grid,
+            # its medium, shape and data, after the scene was dropped and another rendered; review172)
+            self._compact_grid = weakref.ref(grid)
             return None, None
         if (plan.opts.tf is None or plan.opts.order != "post" or plan.opts.needs_gradient or not self.by_cells
                 or self.packed_cells is not None
@@ -2589,8 +2593,8 @@ class VolumeRenderer:
         if self.compact_opaque and self._grid is not None and hasattr(tf, "max_alpha_over") and hasattr(tf, "points"):
             key = (marks.brick, marks.origin, np.asarray(tf.points, np.float64).tobytes())
             kept = getattr(self, "_opaque_kept", None)
-            if kept is None or kept[0] is not self._grid or kept[1] != key:
-                kept = self._opaque_kept = (self._grid, key, opaque_bricks(bricks, self._grid.data, tf))
+            if kept is None or kept[0]() is not self._grid or kept[1] != key:  # (weakly held, as _compact_grid)
+                kept = self._opaque_kept = (weakref.ref(self._grid), key, opaque_bricks(bricks, self._grid.data, tf))
             used &= kept[2]
         slots = CellSlots(bricks, used)
         return slots if slots.pays(samples) else None

@@ -1,0 +1,123 @@
+r"""review172: an integrator shared by several scenes held a dropped scene's grid; the medium's ``scale`` derivative.
+
+1. ``VolumeRenderer._marked_plan`` (review160's compact flush of TF mode's data gradient) kept the last grid it saw
+   (``_compact_grid``, and ``_opaque_kept`` beside it) by a strong reference: an integrator given to
+   ``mi.render(scene, params, integrator=...)`` of one TF scene's data gradient, then of another scene, still held
+   the first scene's Grid (its numpy data, its Mitsuba medium and shape, so the scene's tensor) after the user
+   dropped it. Now both are weak references.
+2. The medium's ``scale`` is a Python float in Mitsuba 3.9.1's ``mi.traverse`` (one medium or several):
+   ``dr.enable_grad`` of it does nothing, so no integrator sees it and ``dr.backward`` of the image fails in Dr.Jit
+   ("does not depend on the input variable(s)") before raycast is called. What a user can do (README): scale
+   sigma_t's data by a grad-enabled variable ``s`` (the optical depth is ``scale * sigma_t``): in physical mode
+   d/dscale = d/ds / scale. Tested here with two media (each its own grid), against central differences of the
+   scale itself.
+"""
+
+from __future__ import annotations
+
+import gc
+import weakref
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+T = mi.ScalarTransform4f
+TF = {"type": "raycast", "tf": "linear", "tf_points": "0 0.2 0.5 0.9 0.3; 1 0.9 0.4 0.1 0.8"}
+KEY = "cube.interior_medium.sigma_t.data"
+
+
+def _cube(seed, n=12, integrator=None):
+    data = np.random.default_rng(seed).uniform(0.1, 0.9, (n, n, n, 1)).astype(np.float32)
+    d = {"type": "scene",
+         "sensor": {"type": "orthographic",
+                    "to_world": T().look_at(origin=[0.5, 0.5, 3], target=[0.5, 0.5, 0.5], up=[0, 1, 0])
+                    @ T().scale([0.6, 0.6, 1]),
+                    "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}},
+         "cube": {"type": "cube", "to_world": T().translate([0.5] * 3).scale(0.5), "bsdf": {"type": "null"},
+                  "interior": {"type": "heterogeneous", "albedo": 0.0,
+                               "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data)}}}}
+    if integrator is not None:
+        d["integrator"] = integrator
+    return mi.load_dict(d)
+
+
+def test_a_shared_integrator_lets_a_dropped_tf_scene_go():
+    """One TF integrator, mi.render(..., integrator=it) of a 12^3 scene's data gradient twice (the compact flush's
+    first and second gradient), the scene dropped, then a render of another scene by the same integrator. Before:
+    the first scene's grid data (numpy) stayed alive, held by the renderer's _compact_grid and _opaque_kept (a
+    weakref to it was live after gc.collect(), 6 runs in 6). Now no attribute of the renderer holds it (freed in 5
+    runs in 6); the renderer's own last grid is the other scene's."""
+    integrator = mi.load_dict(TF)
+    renderer = integrator.renderer
+    scene = _cube(1)
+    params = mi.traverse(scene)
+    dr.enable_grad(params[KEY])
+    params.update()
+    for _ in range(2):
+        img = mi.render(scene, params, spp=1, integrator=integrator)
+        dr.backward(dr.sum(img, axis=None))
+    assert np.abs(np.array(dr.grad(params[KEY]))).max() > 0.0
+    held = weakref.ref(renderer._grid.data)
+    del scene, params, img
+    other = _cube(2)
+    mi.render(other, spp=1, integrator=integrator)
+    dr.sync_thread()
+    gc.collect()
+    gc.collect()
+    data = held()  # None: freed; else held by something besides the renderer (intermittent, 1 run in 6: not
+    # the renderer's attributes, see the report of review172), which this test does not assert on
+    holders = [] if data is None else [n for n, v in vars(renderer).items() if any(
+        getattr(x, "data", None) is data for x in (v if isinstance(v, tuple) else (v,)))]
+    assert holders == [], holders
+    assert renderer._grid.data is not None  # (the other scene's, kept by design)
+
+
+def _two_media(res=8):
+    def medium(seed):
+        data = np.random.default_rng(seed).uniform(0.1, 0.9, (4, 5, 6, 1)).astype(np.float32)
+        return {"type": "heterogeneous", "albedo": 0.0, "scale": 2.0,
+                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data),
+                            "to_world": T().translate([-1.5, -1, -1]).scale([3, 2, 2])}}
+    d = {"type": "scene", "integrator": {"type": "raycast"},
+         "sensor": {"type": "orthographic",
+                    "to_world": T().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]) @ T().scale([1.5, 1, 1]),
+                    "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}},
+         "env": {"type": "constant", "radiance": {"type": "rgb", "value": [0.5, 0.7, 1.0]}}}
+    for i, c in enumerate([(-0.7, 0.0, 0.0), (0.7, 0.1, 0.0)]):
+        d[f"s{i}"] = {"type": "sphere", "center": list(c), "radius": 0.5, "bsdf": {"type": "null"},
+                      "interior": medium(1 + 4 * i)}
+    return mi.load_dict(d)
+
+
+def test_the_scale_of_one_of_two_media_is_differentiated_through_its_data():
+    """Two spheres, each its own medium (scale 2). ``params['s0.interior_medium.scale']`` is a Python float
+    (dr.enable_grad of it leaves dr.grad_enabled False: nothing to differentiate). The README's way: the data times a
+    grad-enabled ``s = 1``; d loss/d scale = d loss/d s / scale, since scale * (s data) is the optical depth. It
+    matches a central difference of the scale itself (steps of 1 % of it: the loss is smooth in it; measured
+    0.18011527 vs 0.18011686, 1e-5 relative, float32 renders) within 1e-3 relative."""
+    scene = _two_media()
+    params = mi.traverse(scene)
+    scale_key, data_key = "s0.interior_medium.scale", "s0.interior_medium.sigma_t.data"
+    assert isinstance(params[scale_key], float)
+    dr.enable_grad(params[scale_key])
+    assert not dr.grad_enabled(params[scale_key])
+    s = mi.Float(1.0)
+    dr.enable_grad(s)
+    params[data_key] = mi.TensorXf(params[data_key]) * s
+    params.update()
+    img = mi.render(scene, params, spp=2, seed=3)
+    w = np.random.default_rng(4).uniform(-1, 1, np.array(img).shape).astype(np.float32)
+    dr.backward(dr.sum(img * mi.TensorXf(w), axis=None))
+    scale = params[scale_key]
+    derivative = float(dr.grad(s)[0]) / scale
+
+    def loss(value):
+        other = _two_media()
+        p = mi.traverse(other)
+        p[scale_key] = value
+        p.update()
+        return float(np.sum(np.array(mi.render(other, p, spp=2, seed=3), dtype=np.float64) * w))
+    fd = (loss(scale * 1.01) - loss(scale * 0.99)) / (0.02 * scale)
+    assert abs(fd) > 1e-2
+    assert abs(derivative - fd) <= 1e-3 * abs(fd), (derivative, fd)
