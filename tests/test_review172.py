@@ -43,11 +43,11 @@ def _cube(seed, n=12, integrator=None):
 
 
 def test_a_shared_integrator_lets_a_dropped_tf_scene_go():
-    """One TF integrator, mi.render(..., integrator=it) of a 12^3 scene's data gradient twice (the compact flush's
-    first and second gradient), the scene dropped, then a render of another scene by the same integrator. Before:
-    the first scene's grid data (numpy) stayed alive, held by the renderer's _compact_grid and _opaque_kept (a
-    weakref to it was live after gc.collect(), 6 runs in 6). Now no attribute of the renderer holds it (freed in 5
-    runs in 6); the renderer's own last grid is the other scene's."""
+    """One TF integrator, mi.render(..., integrator=it) of a 12^3 scene A's data gradient twice (the compact flush's
+    first and second gradient), A dropped, then renders of two other scenes B and C by the same integrator (the
+    renderer keeps one scene besides the current one aside by design, ``_other_scene``: after C, B's). Before: A's
+    grid data (numpy) stayed alive, held by the renderer's _compact_grid and _opaque_kept (a weakref to it live
+    after gc.collect(), 6 runs in 6). Now it is freed; the renderer's own grids are C's (and B's aside)."""
     integrator = mi.load_dict(TF)
     renderer = integrator.renderer
     scene = _cube(1)
@@ -60,17 +60,15 @@ def test_a_shared_integrator_lets_a_dropped_tf_scene_go():
     assert np.abs(np.array(dr.grad(params[KEY]))).max() > 0.0
     held = weakref.ref(renderer._grid.data)
     del scene, params, img
-    other = _cube(2)
-    mi.render(other, spp=1, integrator=integrator)
-    dr.sync_thread()
+    b, c = _cube(2), _cube(3)
+    mi.render(b, spp=1, integrator=integrator)
+    mi.render(c, spp=1, integrator=integrator)
     gc.collect()
-    gc.collect()
-    data = held()  # None: freed; else held by something besides the renderer (intermittent, 1 run in 6: not
-    # the renderer's attributes, see the report of review172), which this test does not assert on
+    data = held()
     holders = [] if data is None else [n for n, v in vars(renderer).items() if any(
         getattr(x, "data", None) is data for x in (v if isinstance(v, tuple) else (v,)))]
-    assert holders == [], holders
-    assert renderer._grid.data is not None  # (the other scene's, kept by design)
+    assert data is None, holders
+    assert renderer._grid.medium.ptr == c.shapes()[0].interior_medium().ptr  # (the current scene's, kept)
 
 
 def _two_media(res=8):
