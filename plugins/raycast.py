@@ -918,7 +918,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 # a table's dr.eval evaluated the trace's scheduled variables with it, and the render that built
                 # a table compiled a march kernel that the later ones do not use (0.8 s more per process; a
                 # sweep's first preintegrated setting timed 0.40-0.50 s warm, its second render's compile, for
-                # renders of 0.03 s). One that fails is made again in sample(), which raises as before
+                # renders of 0.03 s). One that fails leaves its error, which sample() raises as before
+                # (review172: not made again, the warnings said before the failure were said twice)
                 self.renderer.prepare_plans(scene)
             except BaseException:  # a Ctrl-C while it reads a large grid too
                 self.renderer.sensor = None

@@ -1214,19 +1214,21 @@ class VolumeRenderer:
         self.grids(scene)
         self._lights_and_view(scene)
 
-    #: (id(scene), options, plans) made by :meth:`prepare_plans` for the render under way, else None
+    #: (id(scene), options, plans or the exception that making them raised) made by :meth:`prepare_plans` for the
+    #: render under way, else None
     _render_plans = None
 
     def prepare_plans(self, scene) -> None:
         """Make the plans of the render about to start (its tables and classified grids built) before Mitsuba
         traces its camera rays; :meth:`trace` marches them (review165: a table built within the trace evaluated
         the trace's scheduled variables with it, and that render compiled a march kernel of its own, 0.8 s
-        more once a process). A failure leaves none: :meth:`trace` makes them again, raising there as before."""
+        more once a process). A failure leaves its exception: :meth:`trace` raises it there, as before, without
+        making the plans again (review172: their warnings, said before the failure, were said twice)."""
         self._render_plans = None
         try:
             self._render_plans = (id(scene), self.options, self.plans(scene))
-        except Exception:  # noqa: BLE001
-            pass
+        except Exception as error:  # noqa: BLE001
+            self._render_plans = (id(scene), self.options, error)
 
     def release_plans(self) -> None:
         """The render is over: its plans are made afresh by the next (:meth:`prepare_plans`)."""
@@ -1236,6 +1238,8 @@ class VolumeRenderer:
         """The render's plans where :meth:`prepare_plans` made them for this scene and these options, else made."""
         made = self._render_plans
         if made is not None and made[0] == id(scene) and made[1] is self.options:
+            if isinstance(made[2], Exception):
+                raise made[2]
             return made[2]
         return self.plans(scene)
 
