@@ -119,3 +119,62 @@ def test_the_scale_of_one_of_two_media_is_differentiated_through_its_data():
     fd = (loss(scale * 1.01) - loss(scale * 0.99)) / (0.02 * scale)
     assert abs(fd) > 1e-2
     assert abs(derivative - fd) <= 1e-3 * abs(fd), (derivative, fd)
+
+
+def _said(record, text):
+    return sum(1 for w in record if text in str(w.message))
+
+
+def test_a_plan_that_fails_after_a_warning_says_it_once(tmp_path):
+    """A TF whose first opacity (1e-39) the kernel flushes to 0, error_target=0.01 and a gridvolume of
+    filter_type='nearest': making the plans warns of the opacity, then raises SceneError ("error_target bounds the
+    error of trilinear data"). Before: render() made the plans before the trace (prepare_plans), the failure was
+    dropped, sample() made them again, warning again: the warning 2 times (also under Python's default filter:
+    two call sites), then the SceneError. Now prepare_plans keeps the exception and sample() raises it: the warning
+    once, the same SceneError."""
+    import warnings
+
+    from rcq.errors import SceneError
+
+    data = np.random.default_rng(1).uniform(0.1, 0.9, (6, 6, 6, 1)).astype(np.float32)
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "raycast", "tf": "linear", "tf_points": "0 1 1 1 1e-39; 1 1 1 1 0.5",
+                       "error_target": 0.01},
+        "sensor": {"type": "orthographic",
+                   "to_world": T().look_at(origin=[0.5, 0.5, 3], target=[0.5, 0.5, 0.5], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 4, "height": 4}},
+        "cube": {"type": "cube", "to_world": T().translate([0.5] * 3).scale(0.5), "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous",
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(data),
+                                          "filter_type": "nearest"}}}})
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        try:
+            mi.render(scene, spp=1)
+            raise AssertionError("rendered")
+        except Exception as exc:  # noqa: BLE001 - Mitsuba wraps it: its cause is ours
+            cause = exc
+            while cause.__cause__ is not None:
+                cause = cause.__cause__
+    assert isinstance(cause, SceneError) and "filter_type is 'nearest'" in str(cause), cause
+    assert _said(record, "opacity 1e-39") == 1, [str(w.message)[:80] for w in record]
+
+
+def test_a_sweeps_error_target_with_few_bits_is_said_once_a_render(tmp_path):
+    """rcq sweep fog --param error_target=0.01,0.02 --param accumulation_bits=8 (at res=16): the options' warning
+    "error_target=... bounds the sampling error only, not the rounding of accumulation_bits=8". Before: said 2
+    times for each of the 2 renders (validate()'s check of the combination, then _scene's options for its
+    render). Now once each."""
+    import warnings
+
+    import rcq.scenes
+    from rcq.analysis import sweep
+
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        sweep.run_sweep(rcq.scenes.path("fog.xml"), [("error_target", ["0.01", "0.02"]), ("accumulation_bits", ["8"])],
+                        str(tmp_path / "sw"), defines={"res": "16"}, progress=lambda *a, **k: None)
+    for target in ("0.01", "0.02"):
+        assert _said(record, f"error_target={target} bounds the sampling error only") == 1, \
+            [str(w.message)[:60] for w in record]

@@ -278,7 +278,11 @@ def _scene(scene_path: str, scene_defs: dict, opts: dict, sha256: str | None = N
     if opts and renderer is None:
         raise _not_raycast(opts, scene)
     if renderer is not None:
-        renderer.options = loaded.with_(**opts) if opts else loaded
+        # validate() made these options before any render (run_sweep), saying their warnings (review172: an
+        # error_target with accumulation_bits=8 said twice for one render, here and there)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            renderer.options = loaded.with_(**opts) if opts else loaded
     return scene, integ
 
 
