@@ -35,6 +35,7 @@ import dataclasses
 import json
 import math
 import warnings
+import weakref
 
 import drjit as dr
 import mitsuba as mi
@@ -1213,19 +1214,21 @@ class VolumeRenderer:
         self.grids(scene)
         self._lights_and_view(scene)
 
-    #: (id(scene), options, plans) made by :meth:`prepare_plans` for the render under way, else None
+    #: (id(scene), options, plans or the exception that making them raised) made by :meth:`prepare_plans` for the
+    #: render under way, else None
     _render_plans = None
 
     def prepare_plans(self, scene) -> None:
         """Make the plans of the render about to start (its tables and classified grids built) before Mitsuba
         traces its camera rays; :meth:`trace` marches them (review165: a table built within the trace evaluated
         the trace's scheduled variables with it, and that render compiled a march kernel of its own, 0.8 s
-        more once a process). A failure leaves none: :meth:`trace` makes them again, raising there as before."""
+        more once a process). A failure leaves its exception: :meth:`trace` raises it there, as before, without
+        making the plans again (review172: their warnings, said before the failure, were said twice)."""
         self._render_plans = None
         try:
             self._render_plans = (id(scene), self.options, self.plans(scene))
-        except Exception:  # noqa: BLE001
-            pass
+        except Exception as error:  # noqa: BLE001
+            self._render_plans = (id(scene), self.options, error)
 
     def release_plans(self) -> None:
         """The render is over: its plans are made afresh by the next (:meth:`prepare_plans`)."""
@@ -1235,6 +1238,8 @@ class VolumeRenderer:
         """The render's plans where :meth:`prepare_plans` made them for this scene and these options, else made."""
         made = self._render_plans
         if made is not None and made[0] == id(scene) and made[1] is self.options:
+            if isinstance(made[2], Exception):
+                raise made[2]
             return made[2]
         return self.plans(scene)
 
@@ -2547,8 +2552,11 @@ class VolumeRenderer:
                 return None, None
         plan = self.plan(scene)
         grid = plan.grid
-        if getattr(self, "_compact_grid", None) is not grid:  # the grid's first gradient: through AD (see below)
-            self._compact_grid = grid
+        seen = getattr(self, "_compact_grid", None)
+        if seen is None or seen() is not grid:  # the grid's first gradient: through AD (see below)
+            # (a weak reference: an integrator given to mi.render of several scenes held the last TF scene's grid,
+            # its medium, shape and data, after the scene was dropped and another rendered; review172)
+            self._compact_grid = weakref.ref(grid)
             return None, None
         if (plan.opts.tf is None or plan.opts.order != "post" or plan.opts.needs_gradient or not self.by_cells
                 or self.packed_cells is not None
@@ -2589,8 +2597,8 @@ class VolumeRenderer:
         if self.compact_opaque and self._grid is not None and hasattr(tf, "max_alpha_over") and hasattr(tf, "points"):
             key = (marks.brick, marks.origin, np.asarray(tf.points, np.float64).tobytes())
             kept = getattr(self, "_opaque_kept", None)
-            if kept is None or kept[0] is not self._grid or kept[1] != key:
-                kept = self._opaque_kept = (self._grid, key, opaque_bricks(bricks, self._grid.data, tf))
+            if kept is None or kept[0]() is not self._grid or kept[1] != key:  # (weakly held, as _compact_grid)
+                kept = self._opaque_kept = (weakref.ref(self._grid), key, opaque_bricks(bricks, self._grid.data, tf))
             used &= kept[2]
         slots = CellSlots(bricks, used)
         return slots if slots.pays(samples) else None
