@@ -72,4 +72,5 @@ def test_a_terminal_gets_a_bar(tmp_path):
     assert proc.wait(timeout=120) == 0
     os.close(master)
     text = seen.decode(errors="replace")
-    assert "sweep:" in text and "/3 [" in text and "render/s" in text, text
+    # the bar carries the sweep's own time left (review174: by the renders' expected costs), not tqdm's rate
+    assert "sweep:" in text and "/3 [" in text and "s left" in text, text
