@@ -10,7 +10,8 @@ medians and their ratio, the table adjoint's own share (its time in the gradient
 peak resident memory after the forward renders alone and after the gradients (``ru_maxrss``: Dr.Jit's LLVM
 arrays live in it).
 
-    python benchmarks/grad_cost_preintegrated.py [--res 256] [--repeats 5] [--json results-grad-cost-pre.json]
+    python benchmarks/grad_cost_preintegrated.py [--res 256] [--repeats 5] [--adjoint pieces|lanes|both]
+        [--json results-grad-cost-pre.json]
 """
 
 from __future__ import annotations
@@ -52,12 +53,17 @@ def _scene(res: int, points: int):
     return load_scene(out, res=str(res), shading="none", order="preintegrated")
 
 
-def child(res: int, points: int, repeats: int) -> dict:
+def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:
+    """One case's timings; ``adjoint`` ``"both"``: the gradient with review171's table adjoint (``"pieces"``) and
+    review159's (``"lanes"``) alternated in this process, and the largest difference of their gradients."""
+    import numpy as np
+
     from rcq.analysis import fit
     from rcq.volume import preintegrate
 
     scene = _scene(res, points)
     forward, gradient = gradient_timers(scene, fit.tf_keys(scene))
+    modes = ["pieces", "lanes"] if adjoint == "both" else [adjoint]
     adj = []
     orig = preintegrate.PreintegrationTable.tf_gradient
 
@@ -71,21 +77,37 @@ def child(res: int, points: int, repeats: int) -> dict:
     for _ in range(2):
         forward()
     peak_forward = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    gradient()
-    fw, gr = [], []
+    grads = {}
+    for m in modes:  # warm-up of each, their gradients kept
+        preintegrate.TF_ADJOINT = m
+        grads[m] = gradient(arrays=True)
+    fw, gr, ad = [], {m: [] for m in modes}, {m: [] for m in modes}
     del adj[:]
     for _ in range(repeats):
-        for fn, out in ((forward, fw), (gradient, gr)):
+        t0 = time.perf_counter()
+        forward()
+        fw.append(time.perf_counter() - t0)
+        for m in modes:
+            preintegrate.TF_ADJOINT = m
             t0 = time.perf_counter()
-            fn()
-            out.append(time.perf_counter() - t0)
+            gradient()
+            gr[m].append(time.perf_counter() - t0)
+            ad[m].append(sum(adj))
+            del adj[:]
     peak_gradient = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     R = scene.integrator().renderer
     table = R.plan(scene).table
-    f, g = statistics.median(fw), statistics.median(gr)
-    return {"points": points or 7, "table_n": table.n, "forward_s": f, "gradient_s": g, "ratio": g / f,
-            "table_adjoint_s": statistics.median(adj), "peak_rss_forward_mib": peak_forward,
-            "peak_rss_gradient_mib": peak_gradient, "forward_all": fw, "gradient_all": gr}
+    f = statistics.median(fw)
+    out = {"points": points or 7, "table_n": table.n, "forward_s": f, "peak_rss_forward_mib": peak_forward,
+           "peak_rss_gradient_mib": peak_gradient, "forward_all": fw}
+    for m in modes:
+        g = statistics.median(gr[m])
+        out[m] = {"gradient_s": g, "ratio": g / f, "table_adjoint_s": statistics.median(ad[m]),
+                  "gradient_all": gr[m], "table_adjoint_all": ad[m]}
+    if len(modes) == 2:
+        a, b = (np.concatenate([np.ravel(v) for v in grads[m]]) for m in modes)
+        out["max_diff_over_max"] = float(np.abs(a - b).max() / np.abs(b).max())
+    return out
 
 
 def main(argv=None) -> int:
@@ -93,6 +115,8 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", default="results-grad-cost-pre.json")
+    ap.add_argument("--adjoint", choices=("pieces", "lanes", "both"), default="pieces",
+                    help="the table adjoint (rcq.volume.preintegrate.TF_ADJOINT); both: alternated in one process")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     add_variant(ap)
     args = ap.parse_args(argv)
@@ -101,19 +125,25 @@ def main(argv=None) -> int:
 
     rcq.set_variant(args.variant)
     if args.child is not None:
-        print(json.dumps(child(args.res, args.child, args.repeats)))
+        print(json.dumps(child(args.res, args.child, args.repeats, args.adjoint)))
         return 0
     rows = []
     for points in (0, 64):
         cmd = [sys.executable, os.path.abspath(__file__), "--child", str(points), "--res", str(args.res),
-               "--repeats", str(args.repeats), "--variant", args.variant]
+               "--repeats", str(args.repeats), "--variant", args.variant, "--adjoint", args.adjoint]
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         r = json.loads(out.strip().splitlines()[-1])
         rows.append(r)
-        print(f"mni preintegrated, {r['points']}-point TF, table {r['table_n']}: forward {r['forward_s']:.3f} s, "
-              f"gradient {r['gradient_s']:.3f} s: {r['ratio']:.2f}x (table adjoint {r['table_adjoint_s']:.3f} s); "
-              f"peak RSS {r['peak_rss_forward_mib']:.0f} MiB forward, {r['peak_rss_gradient_mib']:.0f} MiB with "
-              "gradients", flush=True)
+        for m in ("pieces", "lanes"):
+            if m not in r:
+                continue
+            q = r[m]
+            print(f"mni preintegrated, {r['points']}-point TF, table {r['table_n']}, adjoint {m}: forward "
+                  f"{r['forward_s']:.3f} s, gradient {q['gradient_s']:.3f} s: {q['ratio']:.2f}x (table adjoint "
+                  f"{q['table_adjoint_s']:.3f} s); peak RSS {r['peak_rss_forward_mib']:.0f} MiB forward, "
+                  f"{r['peak_rss_gradient_mib']:.0f} MiB with gradients", flush=True)
+        if "max_diff_over_max" in r:
+            print(f"  gradients' largest difference: {r['max_diff_over_max']:.2e} of the largest", flush=True)
     save_rows(args.json, args, rows)
     return 0
 

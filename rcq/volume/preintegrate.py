@@ -194,7 +194,7 @@ def tf_tangents(tf, lo: float, hi: float, n: int, length_over_h: float, d_color,
 
 
 def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=None, substeps: int = 64,
-               color=None, alpha=None, lanes: int = 1 << 21):
+               color=None, alpha=None, lanes: int = 1 << 21, method=None):
     r"""``(grad_color, grad_alpha)`` (NumPy, (K, 3) and (K,)): the table's adjoint carried to the linear TF's
     control points, :math:`\partial\mathcal{L}/\partial\theta_p = \sum_e g_e\,\partial E_e/\partial\theta_p
     + g_{\tau,e}\,\partial\tau_e/\partial\theta_p`, for ``g`` (``mi.Float``, 4 per entry, row-major: the loss's
@@ -214,7 +214,10 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     of the entries whose adjoint is not 0 (the segments some ray took): a segment within one interval of the TF
     reaches 2 points, so the lanes are a few times the entries taken, not 2 K times (the MNI scan's 64^2 view:
     17108 of 65536 entries). Memory: the build's loop state (and tangents) per lane, at most ``lanes`` lanes at
-    once, and NumPy copies of ``g``: no table per parameter."""
+    once, and NumPy copies of ``g``: no table per parameter.
+
+    ``method``: ``"lanes"`` (the above, review159's: the reference) or ``"pieces"`` (one lane per entry used, its
+    pieces' derivatives carried in reverse, :func:`_tf_adjoint_pieces`, review171); None: :data:`TF_ADJOINT`."""
     from rcq.optics.transfer import LinearTF
 
     if type(tf) is not LinearTF:
@@ -228,6 +231,13 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     grad_c, grad_a = np.zeros((K, 3)), np.zeros(K)
     if ent.size == 0:
         return grad_c, grad_a
+    method = TF_ADJOINT if method is None else method
+    if method not in ("lanes", "pieces"):
+        raise ValueError(f"tf_adjoint: method must be 'lanes' or 'pieces' (got {method!r})")
+    if method == "pieces":
+        col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
+        alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
+        return _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes)
     # the points whose hat [x_{p-1}, x_{p+1}] a segment's values reach (its ends as _entries makes them, widened by
     # float32's rounding of them many times over): p from the last point at or below the least value, minus one,
     # to the first at or above the largest
@@ -258,6 +268,203 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
             w += Gt[le].astype(np.float64) * dT
         np.add.at(grad_a, lp, w)
     return grad_c, grad_a
+
+
+#: Which :func:`tf_adjoint` carries the table's adjoint to the TF's points: ``"pieces"`` (one lane per entry used,
+#: :func:`_tf_adjoint_pieces`, review171) or ``"lanes"`` (review159's, one lane per (entry, point),
+#: :func:`_tf_adjoint_lanes`: the reference)
+TF_ADJOINT = "pieces"
+#: The most pieces :func:`_tf_adjoint_pieces` records at once (8 floats each)
+PIECES_AT_ONCE = 1 << 22
+
+
+def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes):
+    r""":func:`tf_adjoint` by one lane per entry used (review171). A first walk of each entry's pieces (the build's
+    own loop, :func:`_walk_pieces`) counts them; a second gives the entry's colour :math:`C` and depth
+    :math:`\tau` and records each piece i (its ends, interval, transmittance :math:`T_i` before it and colour
+    :math:`C_{\le i}` after it); then one flat pass over the recorded pieces carries the loss :math:`\mathcal{L}
+    = g\cdot(C, \alpha) + g_\tau\tau` to each: with :math:`C = \sum_i T_i P_i`, :math:`T_i = \prod_{j<i}
+    e^{-\Delta\tau_j}`,
+
+    .. math:: \partial\mathcal{L} = \sum_i g_C\cdot T_i\,\partial P_i + \big(g_\alpha e^{-\tau} + g_\tau
+              - g_C\cdot(C - C_{\le i})\big)\,\partial\Delta\tau_i,
+
+    :math:`C - C_{\le i}` the colour the later pieces add (which :math:`e^{-\Delta\tau_i}` scales; 0 for
+    :math:`\tau \ge 10^{30}`, the capped depth, as the lanes' AD). A piece's :math:`\partial P_i`,
+    :math:`\partial\Delta\tau_i` by the opacities: forward-mode AD of that piece alone (no loop; the tangent
+    :math:`\epsilon\,h_p` on the interpolant, one pass per distinct point its two quarter points read, at most 4),
+    scatter-added to the point; by the colours in closed form (P is linear in them, the end colours extrapolated
+    :math:`1.5 c_1 - 0.5 c_3` without clip, 0 where the TF's colour is clipped: the lanes' sides). Non-finite
+    derivatives are dropped per piece (the lanes': per entry)."""
+    K = tf.points.shape[0]
+    # (float64 sums: a 64-point TF's pieces are some millions, whose float32 sum lost 3e-5 of the largest)
+    grad_c = dr.zeros(mi.Float64, 3 * K)
+    grad_a = dr.zeros(mi.Float64, K)
+    C0, A0 = mi.Color3f(*col.T), mi.Float(alp)
+    counts = np.zeros(ent.size, np.int64)
+    for start in range(0, ent.size, int(lanes)):
+        *_, cnt = _walk_pieces(tf, lo, hi, n, length_over_h, substeps,
+                               mi.UInt32(ent[start:start + int(lanes)].astype(np.uint32)), C0, A0)
+        counts[start:start + int(lanes)] = np.array(cnt, np.int64)
+    start = 0
+    while start < ent.size:
+        csum = np.cumsum(counts[start:start + int(lanes)])
+        stop = start + max(1, int(np.searchsorted(csum, PIECES_AT_ONCE, "right")))
+        _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent[start:stop], counts[start:stop], G, Gt, C0, A0,
+                      grad_c, grad_a)
+        start = stop
+    return np.array(grad_c, np.float64).reshape(3, K).T, np.array(grad_a, np.float64)
+
+
+def _piece_constants(tf, length_over_h, substeps):
+    """``(X, OPQ, WQ)``: :func:`_build_table_linear`'s breaks, intervals opaque throughout, widest sub-piece per
+    interval (without AD)."""
+    x = tf.points[:, 0].astype(np.float32)
+    a_pts = np.clip(tf.points[:, 4], 0.0, 1.0)
+    a_max = np.maximum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
+    with np.errstate(divide="ignore"):
+        kappa = np.where(a_max >= 1.0, np.inf, -np.log1p(-a_max))
+    a_min = np.minimum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
+    width_q = np.where(kappa > 0.0, PIECE_DEPTH / (float(length_over_h) * np.where(kappa > 0, kappa, 1.0)), 1.0)
+    WQ = np.clip(np.nan_to_num(width_q, nan=1.0 / substeps), 1.0 / substeps, 1.0).astype(np.float32)
+    return mi.Float(x), mi.Bool((a_min >= 1.0).tolist()), mi.Float(WQ)
+
+
+def _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq):
+    """``(P, dtau, e^-dtau, w_a, w_b, scale)`` of one piece of :func:`_build_table_linear` (``tie_inside``) from its
+    quarter points' unclipped opacities ``ra1``, ``ra3``, its end colours, the entry's d = s_b - s_f, its width in
+    u, the length ``lam`` and whether its interval is opaque throughout ``opq``: the build's arithmetic."""
+    a1, a3 = dr.clip(ra1, 0.0, 1.0), dr.clip(ra3, 0.0, 1.0)
+    a_a, a_b = clip01(1.5 * a1 - 0.5 * a3), clip01(1.5 * a3 - 0.5 * a1)
+    a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
+    mean = _mean_neg_log1m(a_a, a_b, clip01)
+    mean = dr.select((mean == dr.inf) & (d != 0.0) & ~opq, SLIVER_MEAN, mean)
+    dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
+    w_a, w_b, scale, ex = _linear_weights(lam * width, a_a, a_b, dtau, mean, clip=clip01)
+    return scale * (w_a * c_a + w_b * c_b), dtau, ex, w_a, w_b, scale
+
+
+@dr.syntax
+def _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offset=None, rec=None):
+    """``(C, tau, count)``: :func:`_build_table_linear`'s loop for the entries ``idx`` (by lane, ``tie_inside``, the
+    TF's arrays ``C0``, ``A0``) and each entry's number of pieces; with ``rec`` (8 ``mi.Float`` buffers) and
+    ``offset`` (``mi.UInt32`` per lane), piece k of lane l written at ``offset[l] + k``: u, u_next, the interval q
+    (as a float), T before it and C_r, C_g, C_b after it, and the lane (as a float)."""
+    s_f, s_b = _entries(lo, hi, n, "tf", idx)[1:]
+    width_e = dr.width(idx)
+    d = s_b - s_f
+    X, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
+    K = int(tf.points.shape[0])
+    lam = dr.opaque(mi.Float, length_over_h)
+    first, end = _substeps_to_take(tf, s_f, s_b, substeps)
+    u = mi.Float(first) * (1.0 / substeps)
+    u_end = mi.Float(end) * (1.0 / substeps)
+    ib = dr.select(d == 0.0, mi.UInt32(K), mi.UInt32(0))
+    rising = d > 0.0
+    tau = dr.zeros(mi.Float, width_e)
+    T = dr.full(mi.Float, 1.0, width_e)
+    C = dr.zeros(mi.Color3f, width_e)
+    count = dr.zeros(mi.UInt32, width_e)
+    lane = dr.arange(mi.UInt32, width_e)
+    recording = rec is not None
+    lookup = tf.lookup_arrays  # (a callable: the TF dataclass itself must not enter the loop)
+    while u < u_end:
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
+        q = dr.select(rising, ib, K - ib)
+        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
+        u_next = _piece_end(u, u + wq, u_brk, u_end)
+        rc1, ra1 = lookup(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f), C0, A0)[3:]
+        rc3, ra3 = lookup(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f), C0, A0)[3:]
+        c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
+        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+        P, dtau, ex = _piece_terms(ra1, ra3, c_a, c_b, d, u_next - u, lam, dr.gather(mi.Bool, OPQ, q))[:3]
+        T_before = mi.Float(T)
+        C += T * P
+        T *= ex
+        tau += dtau
+        if dr.hint(recording, mode="scalar"):
+            at = offset + count
+            for buf, val in zip(rec, (u, u_next, mi.Float(q), T_before, C[0], C[1], C[2], mi.Float(lane)),
+                                strict=True):
+                dr.scatter(buf, val, at)
+        count += 1
+        ib = dr.select(u_brk <= u_next, ib + 1, ib)
+        u = u_next
+    return C, mi.Float(dr.minimum(tau, 1e30)), count
+
+
+def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0, A0, grad_c, grad_a):
+    """:func:`_tf_adjoint_pieces` for the entries ``ent`` (of ``counts`` pieces): their pieces recorded, then
+    carried to the points, scatter-added into ``grad_c`` (3 K, channel-major) and ``grad_a`` (K)."""
+    K = tf.points.shape[0]
+    total = int(counts.sum())
+    idx = mi.UInt32(ent.astype(np.uint32))
+    offsets = mi.UInt32((np.cumsum(counts) - counts).astype(np.uint32))
+    rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
+    with dr.suspend_grad():
+        C_tot, tau_tot, _ = _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offsets, rec)
+        dr.eval(C_tot, tau_tot, rec)
+    if total == 0:
+        return
+    open_ = tau_tot < 1e30
+    Ge = G[ent]
+    gC = mi.Color3f(*[mi.Float(Ge[:, ch].astype(np.float32)) for ch in range(3)])
+    g_tau = dr.select(open_, mi.Float(Ge[:, 3].astype(np.float32)) * dr.exp(-tau_tot), 0.0)
+    if Gt is not None:
+        g_tau += dr.select(open_, mi.Float(Gt[ent].astype(np.float32)), 0.0)
+    # the tau coefficient's share of the later pieces: g_C . C_tot per lane, less g_C . C_after per piece
+    lane = mi.UInt32(rec[7])
+    u, u_next, q = rec[0], rec[1], mi.UInt32(rec[2])
+    T, C_after = rec[3], mi.Color3f(rec[4], rec[5], rec[6])
+    g_l = dr.gather(mi.Color3f, gC, lane)
+    coef_tau = dr.gather(mi.Float, g_tau, lane) - dr.dot(g_l, dr.gather(mi.Color3f, C_tot, lane) - C_after)
+    _, s_f, s_b = _entries(lo, hi, n, "tf", dr.gather(mi.UInt32, idx, lane))
+    d = s_b - s_f
+    _, OPQ, _ = _piece_constants(tf, length_over_h, substeps)
+    opq = dr.gather(mi.Bool, OPQ, q)
+    lam = dr.opaque(mi.Float, length_over_h)
+    width = u_next - u
+    v1 = dr.fma(dr.fma(0.25, width, u), d, s_f)
+    v3 = dr.fma(dr.fma(0.75, width, u), d, s_f)
+    with dr.suspend_grad():
+        k_1, k1_1, t_1, rc1, ra1 = tf.lookup_arrays(v1, C0, A0)
+        k_3, k1_3, t_3, rc3, ra3 = tf.lookup_arrays(v3, C0, A0)
+        c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
+        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+        _, _, _, w_a, w_b, scale = _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq)
+        # colours: P = scale ((1.5 w_a - 0.5 w_b) c_1 + (1.5 w_b - 0.5 w_a) c_3), c the hats' sum where not clipped
+        f1 = T * scale * (1.5 * w_a - 0.5 * w_b)
+        f3 = T * scale * (1.5 * w_b - 0.5 * w_a)
+        for ch in range(3):
+            for kk, kk1, tt, f, rc in ((k_1, k1_1, t_1, f1, rc1), (k_3, k1_3, t_3, f3, rc3)):
+                m = (rc[ch] > 0.0) & (rc[ch] <= 1.0)
+                val = g_l[ch] * f
+                dr.scatter_add(grad_c, mi.Float64(val * (1.0 - tt)), ch * K + kk, m)
+                dr.scatter_add(grad_c, mi.Float64(val * tt), ch * K + kk1, m & (kk1 != kk))
+        dr.eval(grad_c)
+
+    def hat(k, k1, t, P):
+        return dr.select(k == P, 1.0 - t, 0.0) + dr.select((k1 == P) & (k1 != k), t, 0.0)
+
+    # opacities: one forward pass per distinct point the quarter points read
+    slots = ((k_1, True), (k1_1, k1_1 != k_1), (k_3, (k_3 != k_1) & (k_3 != k1_1)),
+             (k1_3, (k1_3 != k_3) & (k1_3 != k_1) & (k1_3 != k1_1)))
+    for P, valid in slots:
+        with dr.resume_grad():
+            eps = mi.Float(0.0)
+            dr.enable_grad(eps)
+            dr.set_grad(eps, 1.0)
+            Pp, dt, *_ = _piece_terms(ra1 + eps * hat(k_1, k1_1, t_1, P), ra3 + eps * hat(k_3, k1_3, t_3, P),
+                                      c_a, c_b, d, width, lam, opq)
+            dr.forward_to(Pp, dt, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+            gp = [dr.grad(Pp[ch]) for ch in range(3)]
+            gdt = dr.grad(dt)
+        gp = [dr.select(dr.isfinite(v), v, 0.0) for v in gp]
+        gdt = dr.select(dr.isfinite(gdt), gdt, 0.0)
+        val = T * dr.dot(g_l, mi.Color3f(*gp)) + dr.select(coef_tau != 0.0, coef_tau * gdt, 0.0)
+        dr.scatter_add(grad_a, mi.Float64(val), P, valid)
+        dr.eval(grad_a)
 
 
 def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp, opacity):
