@@ -305,7 +305,7 @@ def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     for start in range(0, ent.size, int(lanes)):
         *_, cnt = _walk_pieces(tf, lo, hi, n, length_over_h, substeps,
                                mi.UInt32(ent[start:start + int(lanes)].astype(np.uint32)), C0, A0)
-        counts[start:start + int(lanes)] = np.array(cnt, np.int64)
+        counts[start:start + int(lanes)] = np.array(cnt).astype(np.int64)  # (np.array(cnt, int64): per element)
     start = 0
     while start < ent.size:
         csum = np.cumsum(counts[start:start + int(lanes)])
