@@ -272,7 +272,7 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
 
 #: Which :func:`tf_adjoint` carries the table's adjoint to the TF's points: ``"pieces"`` (one lane per entry used,
 #: :func:`_tf_adjoint_pieces`, review171) or ``"lanes"`` (review159's, one lane per (entry, point),
-#: :func:`_tf_adjoint_lanes`: the reference)
+#: :func:`tf_adjoint`'s own body: the reference)
 TF_ADJOINT = "pieces"
 #: The most pieces :func:`_tf_adjoint_pieces` records at once (8 floats each)
 PIECES_AT_ONCE = 1 << 22
@@ -289,12 +289,13 @@ def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     .. math:: \partial\mathcal{L} = \sum_i g_C\cdot T_i\,\partial P_i + \big(g_\alpha e^{-\tau} + g_\tau
               - g_C\cdot(C - C_{\le i})\big)\,\partial\Delta\tau_i,
 
-    :math:`C - C_{\le i}` the colour the later pieces add (which :math:`e^{-\Delta\tau_i}` scales; 0 for
-    :math:`\tau \ge 10^{30}`, the capped depth, as the lanes' AD). A piece's :math:`\partial P_i`,
+    :math:`C - C_{\le i}` the colour the later pieces add (which :math:`e^{-\Delta\tau_i}` scales; the
+    :math:`g_\alpha`, :math:`g_\tau` shares 0 where :math:`\tau \ge 10^{30}`, the capped depth, as the lanes'). A
+    piece's :math:`\partial P_i`,
     :math:`\partial\Delta\tau_i` by the opacities: forward-mode AD of that piece alone (no loop; the tangent
     :math:`\epsilon\,h_p` on the interpolant, one pass per distinct point its two quarter points read, at most 4),
     scatter-added to the point; by the colours in closed form (P is linear in them, the end colours extrapolated
-    :math:`1.5 c_1 - 0.5 c_3` without clip, 0 where the TF's colour is clipped: the lanes' sides). Non-finite
+    :math:`1.5 c_1 - 0.5 c_3` without clip, 0 where the TF's colour is clipped: review159's lanes' sides). Non-finite
     derivatives are dropped per piece (the lanes': per entry)."""
     K = tf.points.shape[0]
     # (float64 sums: a 64-point TF's pieces are some millions, whose float32 sum lost 3e-5 of the largest)
