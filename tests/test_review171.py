@@ -93,3 +93,26 @@ def test_no_entry_used_gives_zero_and_a_bad_method_is_refused():
     g = dr.full(mi.Float, 1.0, 8 * 8 * 4)
     with pytest.raises(ValueError, match="method must be 'lanes' or 'pieces'"):
         tf_adjoint(tf, 0.0, 1.0, 8, 1.0, g, None, method="fast")
+
+
+@pytest.mark.parametrize("x", [[0.0, 0.3, 0.3 + 3e-8, 0.6, 1.0], [0.0, 1 / 3, 1 / 3 + 6e-8, 2 / 3, 2 / 3 + 6e-8, 1.0]])
+def test_pieces_whose_quarter_points_read_two_intervals(rng, x):
+    """Control points 3e-8 to 6e-8 apart (a float32 ulp or two at 0.3 to 0.67): pieces cut at one break whose
+    quarter points round into the neighbouring interval read up to 4 points, which the pieces' third and fourth
+    passes take (on those pieces alone: 131 to 1273 of them per pass on these TFs, 64^2 entries, measured).
+    Against review159's lanes within 1e-5 of the largest component (measured 1e-8 to 1.3e-7). Those pieces are
+    ulp-wide and their share is small: with the third and fourth passes left out the difference was up to 3.2e-7,
+    under the bound too, so this checks that the compressed passes run and add nothing wrong, not that they are
+    needed."""
+    from rcq.optics.transfer import LinearTF
+    from rcq.volume.preintegrate import tf_adjoint
+
+    K, n = len(x), 64
+    tf = LinearTF(np.c_[np.array(x), rng.uniform(0.0, 1.0, (K, 3)), rng.uniform(0.0, 0.9, K)])
+    g = rng.normal(size=n * n * 4).astype(np.float32)
+    gt = rng.normal(size=n * n).astype(np.float32)
+    ref_c, ref_a = tf_adjoint(tf, 0.0, 1.0, n, 2.0, mi.Float(g), mi.Float(gt), method="lanes")
+    gc, ga = tf_adjoint(tf, 0.0, 1.0, n, 2.0, mi.Float(g), mi.Float(gt), method="pieces")
+    scale = max(1.0, np.abs(ref_c).max(), np.abs(ref_a).max())
+    assert np.abs(gc - ref_c).max() <= TOL * scale
+    assert np.abs(ga - ref_a).max() <= TOL * scale

@@ -448,25 +448,35 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
     def hat(k, k1, t, P):
         return dr.select(k == P, 1.0 - t, 0.0) + dr.select((k1 == P) & (k1 != k), t, 0.0)
 
-    # opacities: one forward pass per distinct point the quarter points read
-    slots = ((k_1, True), (k1_1, k1_1 != k_1), (k_3, (k_3 != k_1) & (k_3 != k1_1)),
-             (k1_3, (k1_3 != k_3) & (k1_3 != k_1) & (k1_3 != k1_1)))
-    for P, valid in slots:
+    # opacities: one forward pass per distinct point the quarter points read; the third and fourth (the quarter
+    # points in two intervals: a piece within rounding of a break) on those pieces alone
+    per_piece = (k_1, k1_1, t_1, ra1, k_3, k1_3, t_3, ra3, c_a, c_b, d, width, opq, T, g_l, coef_tau)
+    slots = ((0, None), (1, k1_1 != k_1), (4, (k_3 != k_1) & (k_3 != k1_1)),
+             (5, (k1_3 != k_3) & (k1_3 != k_1) & (k1_3 != k1_1)))
+    for which, valid in slots:
+        args = per_piece
+        if which >= 4:
+            sel = dr.compress(valid)
+            if dr.width(sel) == 0:
+                continue
+            args = [dr.gather(type(v), v, sel) for v in per_piece]
+            valid = None
+        a_k1, a_k11, a_t1, a_ra1, a_k3, a_k13, a_t3, a_ra3, a_ca, a_cb, a_d, a_w, a_opq, a_T, a_g, a_coef = args
+        P = args[which]
         with dr.resume_grad():
             eps = mi.Float(0.0)
             dr.enable_grad(eps)
             dr.set_grad(eps, 1.0)
-            Pp, dt, *_ = _piece_terms(ra1 + eps * hat(k_1, k1_1, t_1, P), ra3 + eps * hat(k_3, k1_3, t_3, P),
-                                      c_a, c_b, d, width, lam, opq)
+            Pp, dt, *_ = _piece_terms(a_ra1 + eps * hat(a_k1, a_k11, a_t1, P), a_ra3 + eps * hat(a_k3, a_k13, a_t3, P),
+                                      a_ca, a_cb, a_d, a_w, lam, a_opq)
             dr.forward_to(Pp, dt, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
             gp = [dr.grad(Pp[ch]) for ch in range(3)]
             gdt = dr.grad(dt)
         gp = [dr.select(dr.isfinite(v), v, 0.0) for v in gp]
         gdt = dr.select(dr.isfinite(gdt), gdt, 0.0)
-        val = T * dr.dot(g_l, mi.Color3f(*gp)) + dr.select(coef_tau != 0.0, coef_tau * gdt, 0.0)
-        dr.scatter_add(grad_a, mi.Float64(val), P, valid)
+        val = a_T * dr.dot(a_g, mi.Color3f(*gp)) + dr.select(a_coef != 0.0, a_coef * gdt, 0.0)
+        dr.scatter_add(grad_a, mi.Float64(val), P, True if valid is None else valid)
         dr.eval(grad_a)
-
 
 def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp, opacity):
     r"""The entry ``lane_e`` of each lane differentiated by its point ``lane_p``'s colour (``opacity`` None: the
