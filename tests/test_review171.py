@@ -8,8 +8,9 @@ review159). Now (``TF_ADJOINT = "pieces"``, the default) one lane per entry walk
 then recording each piece's ends, the transmittance before it and the colour after it) and one flat pass over the
 recorded pieces carries the entry's adjoint to each piece's opacities (forward-mode AD of that piece alone) and
 colours (closed form), then to the points through their interpolation weights: the 64-point TF's table adjoint
-measured 3.3 times faster (BENCHMARKS.md, review171). review159's lanes stay as the reference
-(``method="lanes"``), and review159's float64-twin tests (``tests/test_review159.py``) run through the new one.
+measured 3.8 to 3.9 times faster, the 7-point one about as fast (0.75 to 1.3 times; BENCHMARKS.md, review171).
+review159's lanes stay as the reference (``method="lanes"``), and review159's float64-twin tests
+(``tests/test_review159.py``) run through the new one.
 
 The bound: both are the derivative of the same float32 build, summed in other orders (the lanes: a float32
 forward tangent through each entry's pieces, then float64 over the lanes; the pieces: each piece's float32
