@@ -150,6 +150,27 @@ def _to_spectrum(color):
     return mi.Spectrum(color)
 
 
+def _radiance_adjoint(ray, dL, colour: bool, L_env, d_opacity):
+    """``(dC, dT)``: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T) for the rays'
+    radiance adjoint ``dL``, as :meth:`VolumeRenderer.backward` replays it. Physical absorption has no colour
+    (``colour`` False): its radiance is T L_env alone, which renders in spectral variants too (_to_spectrum refuses
+    them); with hide_emitters it is 0 (the opacity AOV's adjoint ``d_opacity`` is then all there is)."""
+    n = max(dr.width(ray.o), dr.width(ray.d), dr.width(dL))  # an orthographic camera's d is one value
+    with dr.resume_grad():
+        C_probe = dr.zeros(mi.Color3f, n)
+        T_probe = dr.zeros(mi.Float, n)
+        dr.enable_grad(C_probe, T_probe)
+        L_probe = _to_spectrum(C_probe) if colour else None
+        if L_env is not None:
+            L_probe = T_probe * L_env if L_probe is None else L_probe + T_probe * L_env
+        if L_probe is not None:
+            dr.backward_from(L_probe * mi.Spectrum(dL))
+        dC, dT = dr.grad(C_probe), dr.grad(T_probe)
+    if d_opacity is not None:
+        dT = dT - d_opacity
+    return dC, dT
+
+
 #: ``camera_medium`` not given: the medium of the sensor being rendered (:attr:`VolumeRenderer.sensor`)
 _SENSORS = object()
 
@@ -1655,19 +1676,7 @@ class VolumeRenderer:
                                         plan=plans, keep=keep)
             acc = keep["acc"]
             colour = C is not None
-            n = max(dr.width(ray.o), dr.width(ray.d), dr.width(dL))
-            with dr.resume_grad():  # dC, dT: the adjoint of S(C) + T L_env, as backward() has it
-                C_probe = dr.zeros(mi.Color3f, n)
-                T_probe = dr.zeros(mi.Float, n)
-                dr.enable_grad(C_probe, T_probe)
-                L_probe = _to_spectrum(C_probe) if colour else None
-                if L_env is not None:
-                    L_probe = T_probe * L_env if L_probe is None else L_probe + T_probe * L_env
-                if L_probe is not None:
-                    dr.backward_from(L_probe * mi.Spectrum(dL))
-                dC, dT = dr.grad(C_probe), dr.grad(T_probe)
-            if d_opacity is not None:
-                dT = dT - d_opacity
+            dC, dT = _radiance_adjoint(ray, dL, colour, L_env, d_opacity)  # as backward() has it
             dr.eval(acc, T, dC, dT)
             replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None), T)
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plans, replay=replay,
@@ -2251,22 +2260,7 @@ class VolumeRenderer:
                 kept = keep.get("intervals")
                 colour, acc = C is not None, keep["acc"]
             # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T)
-            n = max(dr.width(ray.o), dr.width(ray.d), dr.width(dL))  # an orthographic camera's d is one value
-            with dr.resume_grad():
-                C_probe = dr.zeros(mi.Color3f, n)
-                T_probe = dr.zeros(mi.Float, n)
-                dr.enable_grad(C_probe, T_probe)
-                # physical absorption has no colour (C is None): its radiance is T L_env alone, which renders
-                # in spectral variants too (_to_spectrum refuses them); with hide_emitters it is 0 (the opacity
-                # AOV's adjoint, below, is then all there is)
-                L_probe = _to_spectrum(C_probe) if colour else None
-                if L_env is not None:
-                    L_probe = T_probe * L_env if L_probe is None else L_probe + T_probe * L_env
-                if L_probe is not None:
-                    dr.backward_from(L_probe * mi.Spectrum(dL))
-                dC, dT = dr.grad(C_probe), dr.grad(T_probe)
-            if d_opacity is not None:
-                dT = dT - d_opacity
+            dC, dT = _radiance_adjoint(ray, dL, colour, L_env, d_opacity)
             dr.eval(acc, T, dC, dT, kept)
             return colour, T, acc, L_env, dC, dT
 
