@@ -659,8 +659,8 @@ REFUSED = [
     ("data_format='float32'", {**TFP, "data_format": "uint8"}, DATA),
     ("storage_bits=0", {**TFP, "order": "pre", "storage_bits": 8}, "tf_points_color"),
     ("storage_bits=0", {**TFP, "order": "pre", "storage_bits": 8}, DATA),
-    ("order='post' or 'pre'", {**TFP, "order": "preintegrated"}, "tf_points_color"),
-    ("order='post' or 'pre'", {**TFP, "order": "preintegrated"}, "tf_points_alpha"),
+    # (the TF arrays with order='preintegrated' were refused here until review159 made their gradients:
+    # tests/test_review159.py checks them against the float64 twin)
     ("shading='phong'", TFP, "diffuse"),
     ("shading='phong'", {}, "shininess"),
     # review105's refusal: a window TF's colour and opacity are piecewise constant in the value
