@@ -10,8 +10,11 @@ medians and their ratio, the table adjoint's own share (its time in the gradient
 peak resident memory after the forward renders alone and after the gradients (``ru_maxrss``: Dr.Jit's LLVM
 arrays live in it).
 
-    python benchmarks/grad_cost_preintegrated.py [--res 256] [--repeats 5] [--adjoint pieces|lanes|both]
-        [--json results-grad-cost-pre.json]
+    python benchmarks/grad_cost_preintegrated.py [--res 256] [--repeats 5]
+        [--adjoint reverse|pieces|lanes|both|M1,M2,...] [--json results-grad-cost-pre.json]
+
+``--adjoint`` names the table adjoints (``tf_adjoint``'s ``method``) to alternate in each child: ``both`` is
+``pieces,lanes`` (review171's comparison), a comma list any of them (review175: ``reverse,pieces``).
 """
 
 from __future__ import annotations
@@ -53,9 +56,23 @@ def _scene(res: int, points: int):
     return load_scene(out, res=str(res), shading="none", order="preintegrated")
 
 
+def _modes(adjoint: str) -> list:
+    modes = ["pieces", "lanes"] if adjoint == "both" else adjoint.split(",")
+    for m in modes:
+        if m not in METHODS:
+            raise SystemExit(f"--adjoint: {m!r} is not one of {', '.join(METHODS)} (or both)")
+    return modes
+
+
+#: tf_adjoint's methods
+METHODS = ("reverse", "pieces", "lanes")
+
+
 def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:
     """One case's timings; ``adjoint`` ``"both"``: the gradient with review171's table adjoint (``"pieces"``) and
-    review159's (``"lanes"``) alternated in this process, and the largest difference of their gradients."""
+    review159's (``"lanes"``) alternated in this process, and the largest difference of their gradients; a comma
+    list: those methods alternated (differences against the last)."""
+    import drjit as dr
     import numpy as np
 
     from rcq.analysis import fit
@@ -63,7 +80,7 @@ def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:
 
     scene = _scene(res, points)
     forward, gradient = gradient_timers(scene, fit.tf_keys(scene))
-    modes = ["pieces", "lanes"] if adjoint == "both" else [adjoint]
+    modes = _modes(adjoint)
     adj = []
     orig = preintegrate.PreintegrationTable.tf_gradient
 
@@ -74,6 +91,17 @@ def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:
         return out
 
     preintegrate.PreintegrationTable.tf_gradient = timed
+    own = []  # (review175) tf_adjoint's own time: tf_gradient's less its wait for the replay's gradient of the table
+    orig_adjoint = preintegrate.tf_adjoint
+
+    def timed_adjoint(*a, **k):
+        dr.sync_thread()
+        t0 = time.perf_counter()
+        out = orig_adjoint(*a, **k)
+        own.append(time.perf_counter() - t0)
+        return out
+
+    preintegrate.tf_adjoint = timed_adjoint
     for _ in range(2):
         forward()
     peak_forward = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -81,8 +109,8 @@ def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:
     for m in modes:  # warm-up of each, their gradients kept
         preintegrate.TF_ADJOINT = m
         grads[m] = gradient(arrays=True)
-    fw, gr, ad = [], {m: [] for m in modes}, {m: [] for m in modes}
-    del adj[:]
+    fw, gr, ad, ow = [], {m: [] for m in modes}, {m: [] for m in modes}, {m: [] for m in modes}
+    del adj[:], own[:]
     for _ in range(repeats):
         t0 = time.perf_counter()
         forward()
@@ -93,7 +121,8 @@ def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:
             gradient()
             gr[m].append(time.perf_counter() - t0)
             ad[m].append(sum(adj))
-            del adj[:]
+            ow[m].append(sum(own))
+            del adj[:], own[:]
     peak_gradient = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     R = scene.integrator().renderer
     table = R.plan(scene).table
@@ -103,10 +132,13 @@ def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:
     for m in modes:
         g = statistics.median(gr[m])
         out[m] = {"gradient_s": g, "ratio": g / f, "table_adjoint_s": statistics.median(ad[m]),
-                  "gradient_all": gr[m], "table_adjoint_all": ad[m]}
-    if len(modes) == 2:
-        a, b = (np.concatenate([np.ravel(v) for v in grads[m]]) for m in modes)
-        out["max_diff_over_max"] = float(np.abs(a - b).max() / np.abs(b).max())
+                  "gradient_all": gr[m], "table_adjoint_all": ad[m], "tf_adjoint_s": statistics.median(ow[m]),
+                  "tf_adjoint_all": ow[m]}
+    b = np.concatenate([np.ravel(v) for v in grads[modes[-1]]])
+    for m in modes[:-1]:
+        a = np.concatenate([np.ravel(v) for v in grads[m]])
+        out["max_diff_over_max" if len(modes) == 2 else f"max_diff_over_max_{m}"] = float(
+            np.abs(a - b).max() / np.abs(b).max())
     return out
 
 
@@ -115,12 +147,14 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", default="results-grad-cost-pre.json")
-    ap.add_argument("--adjoint", choices=("pieces", "lanes", "both"), default="pieces",
-                    help="the table adjoint (rcq.volume.preintegrate.TF_ADJOINT); both: alternated in one process")
+    ap.add_argument("--adjoint", default="reverse",
+                    help="the table adjoint (rcq.volume.preintegrate.TF_ADJOINT): reverse, pieces or lanes; both: "
+                         "pieces,lanes alternated in one process; a comma list: those alternated")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     add_variant(ap)
     args = ap.parse_args(argv)
 
+    _modes(args.adjoint)
     import rcq
 
     rcq.set_variant(args.variant)
@@ -134,16 +168,18 @@ def main(argv=None) -> int:
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         r = json.loads(out.strip().splitlines()[-1])
         rows.append(r)
-        for m in ("pieces", "lanes"):
+        for m in METHODS:
             if m not in r:
                 continue
             q = r[m]
             print(f"mni preintegrated, {r['points']}-point TF, table {r['table_n']}, adjoint {m}: forward "
                   f"{r['forward_s']:.3f} s, gradient {q['gradient_s']:.3f} s: {q['ratio']:.2f}x (table adjoint "
-                  f"{q['table_adjoint_s']:.3f} s); peak RSS {r['peak_rss_forward_mib']:.0f} MiB forward, "
-                  f"{r['peak_rss_gradient_mib']:.0f} MiB with gradients", flush=True)
-        if "max_diff_over_max" in r:
-            print(f"  gradients' largest difference: {r['max_diff_over_max']:.2e} of the largest", flush=True)
+                  f"{q['table_adjoint_s']:.3f} s, tf_adjoint {q['tf_adjoint_s']:.3f} s); peak RSS "
+                  f"{r['peak_rss_forward_mib']:.0f} MiB forward, {r['peak_rss_gradient_mib']:.0f} MiB with gradients",
+                  flush=True)
+        for k in sorted(r):
+            if k.startswith("max_diff_over_max"):
+                print(f"  gradients' largest difference ({k}): {r[k]:.2e} of the largest", flush=True)
     save_rows(args.json, args, rows)
     return 0
 

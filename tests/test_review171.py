@@ -79,7 +79,7 @@ def test_pieces_adjoint_runs_one_lane_per_entry_used(rng, monkeypatch):
     g = np.zeros((n * n, 4), np.float32)
     used = rng.choice(n * n, 100, replace=False)
     g[used] = rng.normal(size=(100, 4))
-    preintegrate.tf_adjoint(_tf(rng, 7), 0.0, 1.0, n, 1.0, mi.Float(g.ravel()), None)
+    preintegrate.tf_adjoint(_tf(rng, 7), 0.0, 1.0, n, 1.0, mi.Float(g.ravel()), None, method="pieces")
     assert widths == [100, 100]
 
 
@@ -92,7 +92,7 @@ def test_no_entry_used_gives_zero_and_a_bad_method_is_refused():
     gc, ga = tf_adjoint(tf, 0.0, 1.0, 8, 1.0, dr.zeros(mi.Float, 8 * 8 * 4), None)
     assert gc.shape == (4, 3) and ga.shape == (4,) and not gc.any() and not ga.any()
     g = dr.full(mi.Float, 1.0, 8 * 8 * 4)
-    with pytest.raises(ValueError, match="method must be 'lanes' or 'pieces'"):
+    with pytest.raises(ValueError, match="method must be 'lanes', 'pieces' or 'reverse'"):  # (review175's third)
         tf_adjoint(tf, 0.0, 1.0, 8, 1.0, g, None, method="fast")
 
 

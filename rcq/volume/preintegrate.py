@@ -57,6 +57,7 @@ pre-integration, :func:`~rcq.march.march_ref.preintegral_ref`).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -216,8 +217,10 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     17108 of 65536 entries). Memory: the build's loop state (and tangents) per lane, at most ``lanes`` lanes at
     once, and NumPy copies of ``g``: no table per parameter.
 
-    ``method``: ``"lanes"`` (the above, review159's: the reference) or ``"pieces"`` (one lane per entry used, its
-    pieces' derivatives carried in reverse, :func:`_tf_adjoint_pieces`, review171); None: :data:`TF_ADJOINT`."""
+    ``method``: ``"lanes"`` (the above, review159's: the reference), ``"pieces"`` (one lane per entry used, its
+    pieces' derivatives carried in reverse, :func:`_tf_adjoint_pieces`, review171) or ``"reverse"`` (those pieces
+    less the ones of width 0, the opacities' share by one reverse pass per piece, review175); None:
+    :data:`TF_ADJOINT`."""
     from rcq.optics.transfer import LinearTF
 
     if type(tf) is not LinearTF:
@@ -232,12 +235,13 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     if ent.size == 0:
         return grad_c, grad_a
     method = TF_ADJOINT if method is None else method
-    if method not in ("lanes", "pieces"):
-        raise ValueError(f"tf_adjoint: method must be 'lanes' or 'pieces' (got {method!r})")
-    if method == "pieces":
+    if method not in ("lanes", "pieces", "reverse"):
+        raise ValueError(f"tf_adjoint: method must be 'lanes', 'pieces' or 'reverse' (got {method!r})")
+    if method in ("pieces", "reverse"):
         col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
         alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
-        return _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes)
+        return _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes,
+                                  method == "reverse")
     # the points whose hat [x_{p-1}, x_{p+1}] a segment's values reach (its ends as _entries makes them, widened by
     # float32's rounding of them many times over): p from the last point at or below the least value, minus one,
     # to the first at or above the largest
@@ -270,15 +274,16 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     return grad_c, grad_a
 
 
-#: Which :func:`tf_adjoint` carries the table's adjoint to the TF's points: ``"pieces"`` (one lane per entry used,
-#: :func:`_tf_adjoint_pieces`, review171) or ``"lanes"`` (review159's, one lane per (entry, point),
-#: :func:`tf_adjoint`'s own body: the reference)
-TF_ADJOINT = "pieces"
+#: Which :func:`tf_adjoint` carries the table's adjoint to the TF's points: ``"reverse"`` (review175: review171's
+#: pieces less those of width 0, counted without evaluating them, the opacities' share by one reverse pass per
+#: piece), ``"pieces"`` (one lane per entry used, :func:`_tf_adjoint_pieces`, review171) or ``"lanes"``
+#: (review159's, one lane per (entry, point), :func:`tf_adjoint`'s own body: the reference)
+TF_ADJOINT = "reverse"
 #: The most pieces :func:`_tf_adjoint_pieces` records at once (8 floats each)
 PIECES_AT_ONCE = 1 << 22
 
 
-def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes):
+def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes, reverse=False):
     r""":func:`tf_adjoint` by one lane per entry used (review171). A first walk of each entry's pieces (the build's
     own loop, :func:`_walk_pieces`) counts them; a second gives the entry's colour :math:`C` and depth
     :math:`\tau` and records each piece i (its ends, interval, transmittance :math:`T_i` before it and colour
@@ -296,7 +301,13 @@ def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     :math:`\epsilon\,h_p` on the interpolant, one pass per distinct point its two quarter points read, at most 4),
     scatter-added to the point; by the colours in closed form (P is linear in them, the end colours extrapolated
     :math:`1.5 c_1 - 0.5 c_3` without clip, 0 where the TF's colour is clipped: review159's lanes' sides). Non-finite
-    derivatives are dropped per piece (the lanes': per entry)."""
+    derivatives are dropped per piece (the lanes': per entry).
+
+    ``reverse`` (review175, ``method="reverse"``): the count is :func:`_piece_bound` (the loop's cuts alone, no piece
+    evaluated: the first walk was a whole evaluation of each piece), the walk skips the pieces of width 0 (each
+    break behind the entry's first u was one: 75 % of the MNI scan's pieces with a 64-point TF), and the
+    opacities' share is one reverse pass per piece (:func:`_reverse_opacities`) with the forward passes on the
+    pieces where it is not finite alone."""
     K = tf.points.shape[0]
     # (float64 sums: a 64-point TF's pieces are some millions, whose float32 sum lost 3e-5 of the largest)
     grad_c = dr.zeros(mi.Float64, 3 * K)
@@ -304,15 +315,18 @@ def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     C0, A0 = mi.Color3f(*col.T), mi.Float(alp)
     counts = np.zeros(ent.size, np.int64)
     for start in range(0, ent.size, int(lanes)):
-        *_, cnt = _walk_pieces(tf, lo, hi, n, length_over_h, substeps,
-                               mi.UInt32(ent[start:start + int(lanes)].astype(np.uint32)), C0, A0)
+        block = mi.UInt32(ent[start:start + int(lanes)].astype(np.uint32))
+        if reverse:
+            cnt = _piece_bound(tf, lo, hi, n, length_over_h, substeps, block)
+        else:
+            *_, cnt = _walk_pieces(tf, lo, hi, n, length_over_h, substeps, block, C0, A0)
         counts[start:start + int(lanes)] = np.array(cnt).astype(np.int64)  # (np.array(cnt, int64): per element)
     start = 0
     while start < ent.size:
         csum = np.cumsum(counts[start:start + int(lanes)])
         stop = start + max(1, int(np.searchsorted(csum, PIECES_AT_ONCE, "right")))
         _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent[start:stop], counts[start:stop], G, Gt, C0, A0,
-                      grad_c, grad_a)
+                      grad_c, grad_a, reverse)
         start = stop
     return np.array(grad_c, np.float64).reshape(3, K).T, np.array(grad_a, np.float64)
 
@@ -346,11 +360,16 @@ def _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq):
 
 
 @dr.syntax
-def _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offset=None, rec=None):
+def _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offset=None, rec=None, skip=False):
     """``(C, tau, count)``: :func:`_build_table_linear`'s loop for the entries ``idx`` (by lane, ``tie_inside``, the
     TF's arrays ``C0``, ``A0``) and each entry's number of pieces; with ``rec`` (8 ``mi.Float`` buffers) and
     ``offset`` (``mi.UInt32`` per lane), piece k of lane l written at ``offset[l] + k``: u, u_next, the interval q
-    (as a float), T before it and C_r, C_g, C_b after it, and the lane (as a float)."""
+    (as a float), T before it and C_r, C_g, C_b after it, and the lane (as a float).
+
+    ``skip`` (review175): the loop starts at the first break ahead of the entry's first u (:func:`_breaks_behind`),
+    not at the TF's first (last, falling): each break behind it was a piece of width 0, which adds exactly nothing
+    (its depth is 0, so its colour's scale and every derivative's are 0) and took an iteration: 75 % of the MNI
+    scan's 64-point TF's 9.5 M pieces, 58 % of its 7-point TF's 127 k. C and tau keep their bits."""
     s_f, s_b = _entries(lo, hi, n, "tf", idx)[1:]
     width_e = dr.width(idx)
     d = s_b - s_f
@@ -360,8 +379,9 @@ def _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offset=Non
     first, end = _substeps_to_take(tf, s_f, s_b, substeps)
     u = mi.Float(first) * (1.0 / substeps)
     u_end = mi.Float(end) * (1.0 / substeps)
-    ib = dr.select(d == 0.0, mi.UInt32(K), mi.UInt32(0))
     rising = d > 0.0
+    ib0 = _breaks_behind(X, K, s_f, d, rising, u) if skip else mi.UInt32(0)
+    ib = dr.select(d == 0.0, mi.UInt32(K), ib0)
     tau = dr.zeros(mi.Float, width_e)
     T = dr.full(mi.Float, 1.0, width_e)
     C = dr.zeros(mi.Color3f, width_e)
@@ -395,17 +415,68 @@ def _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offset=Non
     return C, mi.Float(dr.minimum(tau, 1e30)), count
 
 
-def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0, A0, grad_c, grad_a):
+@dr.syntax
+def _piece_bound(tf, lo, hi, n, length_over_h, substeps, idx):
+    """Each entry's number of pieces in :func:`_walk_pieces` with ``skip`` (``mi.UInt32`` per lane of ``idx``), or
+    more: its loop's cuts alone, no piece evaluated (review175; the walk took each piece's colour and depth to
+    count them). The walk's cuts are these until its depth passes :data:`DEPTH_DONE`, after which it takes each
+    affine piece whole (fewer pieces): the bound holds, and is the count where no entry gets that deep."""
+    s_f, s_b = _entries(lo, hi, n, "tf", idx)[1:]
+    d = s_b - s_f
+    X, _, WQ = _piece_constants(tf, length_over_h, substeps)
+    K = int(tf.points.shape[0])
+    first, end = _substeps_to_take(tf, s_f, s_b, substeps)
+    u = mi.Float(first) * (1.0 / substeps)
+    u_end = mi.Float(end) * (1.0 / substeps)
+    rising = d > 0.0
+    ib = dr.select(d == 0.0, mi.UInt32(K), _breaks_behind(X, K, s_f, d, rising, u))
+    count = dr.zeros(mi.UInt32, dr.width(idx))
+    while u < u_end:
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
+        q = dr.select(rising, ib, K - ib)
+        wq = dr.select(d == 0.0, 2.0, dr.gather(mi.Float, WQ, q))
+        u_next = _piece_end(u, u + wq, u_brk, u_end)
+        count += 1
+        ib = dr.select(u_brk <= u_next, ib + 1, ib)
+        u = u_next
+    return count
+
+
+def _breaks_behind(X, K: int, s_f, d, rising, u):
+    """How many of the TF's K breaks ``X`` lie behind ``u`` in ray order (rising: from the first, else from the last):
+    the count of ib with :func:`_walk_pieces`' own ``(X[ib'] - s_f) / d <= u`` (ib' = ib, or K - 1 - ib falling),
+    by a bitwise binary search (that quotient rises with ib in both directions, so the predicate holds on a prefix).
+    The walk's ``ib`` steps past each such break by a piece of width 0; it starts here instead."""
+    cnt = mi.UInt32(0)
+    step = 1 << (K.bit_length() - 1)  # the largest power of two <= K
+    while step:
+        cand = cnt + step
+        ib = dr.minimum(cand, K) - 1
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib))
+        ok = (cand <= K) & ((xb - s_f) / d <= u)
+        cnt = dr.select(ok, cand, cnt)
+        step >>= 1
+    return cnt
+
+
+def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0, A0, grad_c, grad_a,
+                  reverse=False):
     """:func:`_tf_adjoint_pieces` for the entries ``ent`` (of ``counts`` pieces): their pieces recorded, then
-    carried to the points, scatter-added into ``grad_c`` (3 K, channel-major) and ``grad_a`` (K)."""
+    carried to the points, scatter-added into ``grad_c`` (3 K, channel-major) and ``grad_a`` (K). ``reverse``
+    (review175): the walk skips the pieces of width 0 (:func:`_walk_pieces`' ``skip``; ``counts`` must be its
+    counts) and the opacities' share is one reverse pass (:func:`_reverse_opacities`)."""
     K = tf.points.shape[0]
     total = int(counts.sum())
     idx = mi.UInt32(ent.astype(np.uint32))
     offsets = mi.UInt32((np.cumsum(counts) - counts).astype(np.uint32))
     rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
+    if reverse:  # (counts a bound, _piece_bound: the slots past a lane's own count keep T = 0, its lane's)
+        rec[7] = mi.Float(np.repeat(np.arange(ent.size, dtype=np.float32), counts))
     with dr.suspend_grad():
-        C_tot, tau_tot, _ = _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offsets, rec)
-        dr.eval(C_tot, tau_tot, rec)
+        C_tot, tau_tot, made = _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offsets, rec,
+                                            skip=reverse)
+        dr.eval(C_tot, tau_tot, made, rec)
     if total == 0:
         return
     open_ = tau_tot < 1e30
@@ -420,6 +491,9 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
     T, C_after = rec[3], mi.Color3f(rec[4], rec[5], rec[6])
     g_l = dr.gather(mi.Color3f, gC, lane)
     coef_tau = dr.gather(mi.Float, g_tau, lane) - dr.dot(g_l, dr.gather(mi.Color3f, C_tot, lane) - C_after)
+    if reverse:  # a slot past its lane's pieces: u = u_next = 0, a piece of width 0 that adds nothing (T = 0 too)
+        made_here = dr.arange(mi.UInt32, total) - dr.gather(mi.UInt32, offsets, lane) < dr.gather(mi.UInt32, made, lane)
+        coef_tau = dr.select(made_here, coef_tau, 0.0)
     _, s_f, s_b = _entries(lo, hi, n, "tf", dr.gather(mi.UInt32, idx, lane))
     d = s_b - s_f
     _, OPQ, _ = _piece_constants(tf, length_over_h, substeps)
@@ -433,7 +507,13 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
         k_3, k1_3, t_3, rc3, ra3 = tf.lookup_arrays(v3, C0, A0)
         c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
         c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-        _, _, _, w_a, w_b, scale = _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq)
+    if reverse:  # the colours' share below from the reverse pass's own primal (one kernel for both)
+        w_a, w_b, scale, bad = _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau,
+                                                  (k_1, k1_1, t_1), (k_3, k1_3, t_3), grad_a)
+    else:
+        with dr.suspend_grad():
+            _, _, _, w_a, w_b, scale = _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq)
+    with dr.suspend_grad():
         # colours: P = scale ((1.5 w_a - 0.5 w_b) c_1 + (1.5 w_b - 0.5 w_a) c_3), c the hats' sum where not clipped
         f1 = T * scale * (1.5 * w_a - 0.5 * w_b)
         f3 = T * scale * (1.5 * w_b - 0.5 * w_a)
@@ -443,7 +523,7 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
                 val = g_l[ch] * f
                 dr.scatter_add(grad_c, mi.Float64(val * (1.0 - tt)), ch * K + kk, m)
                 dr.scatter_add(grad_c, mi.Float64(val * tt), ch * K + kk1, m & (kk1 != kk))
-        dr.eval(grad_c)
+        dr.eval(grad_c, grad_a, bad if reverse else None)
 
     def hat(k, k1, t, P):
         return dr.select(k == P, 1.0 - t, 0.0) + dr.select((k1 == P) & (k1 != k), t, 0.0)
@@ -451,6 +531,12 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
     # opacities: one forward pass per distinct point the quarter points read; the third and fourth (the quarter
     # points in two intervals: a piece within rounding of a break) on those pieces alone
     per_piece = (k_1, k1_1, t_1, ra1, k_3, k1_3, t_3, ra3, c_a, c_b, d, width, opq, T, g_l, coef_tau)
+    if reverse:  # the forward passes on the pieces whose reverse pass was not finite alone (their per-point drop)
+        sel = dr.compress(bad)
+        if dr.width(sel) == 0:
+            return
+        per_piece = [dr.gather(type(v), v, sel) for v in per_piece]
+        k_1, k1_1, k_3, k1_3 = per_piece[0], per_piece[1], per_piece[4], per_piece[5]
     slots = ((0, None), (1, k1_1 != k_1), (4, (k_3 != k_1) & (k_3 != k1_1)),
              (5, (k1_3 != k_3) & (k1_3 != k_1) & (k1_3 != k1_1)))
     for which, valid in slots:
@@ -477,6 +563,38 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
         val = a_T * dr.dot(a_g, mi.Color3f(*gp)) + dr.select(a_coef != 0.0, a_coef * gdt, 0.0)
         dr.scatter_add(grad_a, mi.Float64(val), P, True if valid is None else valid)
         dr.eval(grad_a)
+
+
+def _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau, at1, at3, grad_a,
+                       forward_also=None):
+    r"""The opacities' share of :func:`_pieces_block` by one reverse pass (review175): per piece, the loss's part
+    :math:`L_i = T_i\,g_C\cdot P_i + c_{	au,i}\,\Delta	au_i` (:func:`_tf_adjoint_pieces`) differentiated by its
+    two quarter points' unclipped opacities ``ra1``, ``ra3`` (``dr.backward_from``: the pieces are independent, so
+    each element's adjoint is its own piece's), each scatter-added to the two points its interpolant reads (``at1``,
+    ``at3``: their ``(k, k1, t)``) by its hat weights 1 - t and t: point p's share :math:`\partial L_i/\partial r_1
+    h_1(p) + \partial L_i/\partial r_3 h_3(p)` is the forward passes' tangent :math:`\epsilon\,(h_1(p), h_3(p))`
+    (review171), one pass in place of two to four. Returns ``(w_a, w_b, scale, bad)``: the piece's weights
+    (detached: the colours' share) and where the pass was not finite, whose pieces add nothing here (the forward
+    passes take them, dropping what is not finite point by point as review171's). ``forward_also`` (a mask per
+    piece, or None): pieces left to the forward passes besides (a test's: the MNI scan's pieces are all finite)."""
+    k_1, k1_1, t_1 = at1
+    k_3, k1_3, t_3 = at3
+    with dr.resume_grad():
+        r1, r3 = mi.Float(dr.detach(ra1)), mi.Float(dr.detach(ra3))
+        dr.enable_grad(r1, r3)
+        P, dtau, _, w_a, w_b, scale = _piece_terms(r1, r3, c_a, c_b, d, width, lam, opq)
+        loss = T * dr.dot(g_l, P) + dr.select(coef_tau != 0.0, coef_tau * dtau, 0.0)
+        dr.backward_from(loss, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+        g1, g3 = dr.grad(r1), dr.grad(r3)
+        w_a, w_b, scale = dr.detach(w_a), dr.detach(w_b), dr.detach(scale)
+    ok = dr.isfinite(g1) & dr.isfinite(g3)
+    if forward_also is not None:
+        ok &= ~forward_also
+    for g, k, k1, t in ((g1, k_1, k1_1, t_1), (g3, k_3, k1_3, t_3)):
+        dr.scatter_add(grad_a, mi.Float64(g * (1.0 - t)), k, ok)
+        dr.scatter_add(grad_a, mi.Float64(g * t), k1, ok & (k1 != k))
+    return w_a, w_b, scale, ~ok
+
 
 def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp, opacity):
     r"""The entry ``lane_e`` of each lane differentiated by its point ``lane_p``'s colour (``opacity`` None: the
@@ -641,6 +759,13 @@ def clip01(a):
     return a + dr.detach(dr.clip(a, 0.0, 1.0) - a)
 
 
+@functools.lru_cache(maxsize=None)
+def _gauss_legendre(nodes: int):
+    """``np.polynomial.legendre.leggauss(nodes)``, once per process (review175: its eigenvalue solve took 1 to 6 ms
+    at each of :func:`_linear_weights`' traces, three per table adjoint)."""
+    return np.polynomial.legendre.leggauss(nodes)
+
+
 def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4, clip=None):
     r"""``(w_a, w_b, scale, e^{-x})``: a piece of optical depth x = ``lw * mean`` whose opacity runs linearly
     from ``a_a`` to ``a_b`` (``lw`` its length in opacity units, ``mean`` that of :math:`-\ln(1 - \alpha)`,
@@ -656,7 +781,7 @@ def _linear_weights(lw, a_a, a_b, x, mean, nodes: int = 4, clip=None):
     normal is not multiplied into a flushed subnormal (as :func:`_piece_weights`' scale). Where
     :math:`e^{-\tau(t)} = 0` (opaque) the node adds nothing to w_b (not :math:`0 \cdot (1 - e^{-(\infty -
     \infty)})`, NaN)."""
-    xs, ws = np.polynomial.legendre.leggauss(nodes)
+    xs, ws = _gauss_legendre(nodes)
     clip = (lambda a: dr.clip(a, 0.0, 1.0)) if clip is None else clip  # noqa: E731
     aa, ab = clip(a_a), clip(a_b)
     wa = 1.0 - aa
