@@ -131,8 +131,9 @@ def test_the_walk_skips_the_pieces_of_width_zero_alone(rng, K, n, length, hard, 
 @pytest.mark.parametrize("alpha,length,deep", [(0.6, 1.0, False), (0.999, 12.0, True)])
 def test_the_count_without_pieces_bounds_the_walk(rng, alpha, length, deep):
     """_piece_bound (the loop's cuts alone) against the walk's own count (skip=True), every entry: equal where no
-    entry's depth passes DEPTH_DONE = 25 (opacities up to 0.6, one step: depth at most 0.92); larger for some
-    where it does (opacities 0.999 over 12 steps: depth up to 83; past 25 the walk takes each affine piece whole),
+    entry's depth passes DEPTH_DONE = 25 (opacities 0.57 to 0.6, one step: depth at most 0.92); larger for some
+    where it does (opacities 0.949 to 0.999 over 12 steps: every entry's depth 35 to 83, so past 25 the walk takes
+    each affine piece whole where the bound counts its sub-pieces of depth 1),
     never smaller; there the reverse adjoint, whose records leave the slots past an entry's own pieces as pieces
     of width 0, still equals review171's pieces within the bound."""
     from rcq.optics.transfer import LinearTF
@@ -140,7 +141,7 @@ def test_the_count_without_pieces_bounds_the_walk(rng, alpha, length, deep):
 
     K, n = 7, 24
     x = np.r_[0.0, np.sort(rng.uniform(0.05, 0.95, K - 2)), 1.0]
-    tf = LinearTF(np.c_[x, rng.uniform(0, 1, (K, 3)), rng.uniform(0.5, 1.0, K) * alpha])
+    tf = LinearTF(np.c_[x, rng.uniform(0, 1, (K, 3)), rng.uniform(0.95, 1.0, K) * alpha])
     _, counts, _ = _walk(tf, n, length, True, rec=False)
     bound = np.array(preintegrate._piece_bound(tf, 0.0, 1.0, n, length, 64, dr.arange(mi.UInt32, n * n)))
     assert (bound >= counts).all()
@@ -178,3 +179,30 @@ def test_pieces_left_to_the_forward_passes(rng, monkeypatch, share):
     assert sent and sent[0] > 100
     scale = max(1.0, np.abs(rc).max(), np.abs(ra).max())
     assert np.abs(gc - rc).max() <= TOL * scale and np.abs(ga - ra).max() <= TOL * scale
+
+
+@pytest.mark.parametrize("K,n,length,hard,x", CASES)
+def test_the_plain_build_skips_them_too_with_the_same_bits(rng, monkeypatch, K, n, length, hard, x):
+    """build_tables (the forward table, rebuilt at each change of the TF: each step of a TF fit) steps past the
+    breaks behind each entry's start without a piece of width 0 now, as the adjoint's walk: the table and the
+    depths the same bits as the build with skip=False (before: every entry's loop started at the TF's first break;
+    measured 2.0 times faster at 64 points, 1.5 at 7, BENCHMARKS.md review175). The default skips where wrt is None
+    alone (a differentiated build keeps review117's tangents at a break on the entry's start)."""
+    from rcq.volume import preintegrate
+
+    tf = _tf(rng, K, hard, x)
+    a = preintegrate._build_table_linear(tf, 0.0, 1.0, n, length, 64, skip=False)
+    calls = []
+    orig = preintegrate._breaks_behind
+
+    def spy(*args):
+        calls.append(1)
+        return orig(*args)
+
+    monkeypatch.setattr(preintegrate, "_breaks_behind", spy)
+    b = preintegrate.build_tables(tf, 0.0, 1.0, n, length)
+    assert calls == [1]
+    for va, vb in ((a[0].array, b[0].array), (a[1], b[1])):
+        assert np.array_equal(np.array(va).view(np.uint32), np.array(vb).view(np.uint32))
+    preintegrate.build_tables(tf, 0.0, 1.0, n, length, wrt="lo")
+    assert calls == [1]

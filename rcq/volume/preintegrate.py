@@ -668,7 +668,7 @@ SLIVER_MEAN = 1.0 + 24.0 * math.log(2.0)
 @dr.syntax
 def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64, wrt=None,
                         classify=None, idx=None, by_lane: bool = False, clip_colour: bool = True,
-                        tie_inside: bool = False):
+                        tie_inside: bool = False, skip=None):
     r""":func:`build_table` for a linear TF: each entry's [0, 1] is cut where the value crosses a control point
     (alpha and colour affine between), and each such affine piece into sub-pieces of optical depth at most
     :data:`PIECE_DEPTH` (their width from the piece's largest extinction, the larger of its control points'
@@ -682,7 +682,14 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     ``tie_inside`` (the TF's derivatives, :func:`tf_tangents`, :func:`tf_adjoint`): the pieces' end opacities
     clipped to [0, 1] with the derivative passed (:func:`clip01`): the end at a point of opacity 0 is
     extrapolated to 0 there, or an ulp below, and Dr.Jit's clip gave it the derivative 0 (every piece next to
-    such a point lost its share: 5 to 25 % of that opacity's gradient, review159)."""
+    such a point lost its share: 5 to 25 % of that opacity's gradient, review159).
+
+    ``skip`` (review175; None: where ``wrt`` is None, the plain build): the loop starts at the first break ahead of
+    the entry's first u (:func:`_breaks_behind`), as :func:`_walk_pieces`' ``skip``: each break behind it was a
+    piece of width 0, which adds nothing to C and tau (their bits are the same). Not with ``wrt``: a break exactly
+    at the entry's start (u_brk = u) moved the next piece's start with it, a derivative by the range, and a width-0
+    piece's tangent can be NaN where a differentiated build drops the entry's."""
+    skip = wrt is None if skip is None else skip
     idx, s_f, s_b = _entries(lo, hi, n, wrt, idx)
     width_e = dr.width(idx)
     d = s_b - s_f
@@ -710,8 +717,9 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     first, end = _substeps_to_take(tf, s_f, s_b, substeps)
     u = mi.Float(first) * (1.0 / substeps)
     u_end = mi.Float(end) * (1.0 / substeps)
-    ib = dr.select(d == 0.0, mi.UInt32(K), mi.UInt32(0))  # the next break in ray order (none: a constant entry)
     rising = d > 0.0
+    ib0 = _breaks_behind(X, K, s_f, d, rising, u) if skip else mi.UInt32(0)
+    ib = dr.select(d == 0.0, mi.UInt32(K), ib0)  # the next break in ray order (none: a constant entry)
     tau = dr.zeros(mi.Float, width_e)
     T = dr.full(mi.Float, 1.0, width_e)
     C = dr.zeros(mi.Color3f, width_e)
