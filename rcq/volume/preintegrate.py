@@ -518,6 +518,11 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
         f1 = T * scale * (1.5 * w_a - 0.5 * w_b)
         f3 = T * scale * (1.5 * w_b - 0.5 * w_a)
         for ch in range(3):
+            if reverse:
+                v1, v3 = [dr.select((rc[ch] > 0.0) & (rc[ch] <= 1.0), g_l[ch] * f, 0.0) for rc, f in ((rc1, f1),
+                                                                                                   (rc3, f3))]
+                _hat_scatter(grad_c, ch * K, v1, v3, (k_1, k1_1, t_1), (k_3, k1_3, t_3))
+                continue
             for kk, kk1, tt, f, rc in ((k_1, k1_1, t_1, f1, rc1), (k_3, k1_3, t_3, f3, rc3)):
                 m = (rc[ch] > 0.0) & (rc[ch] <= 1.0)
                 val = g_l[ch] * f
@@ -590,10 +595,25 @@ def _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau,
     ok = dr.isfinite(g1) & dr.isfinite(g3)
     if forward_also is not None:
         ok &= ~forward_also
-    for g, k, k1, t in ((g1, k_1, k1_1, t_1), (g3, k_3, k1_3, t_3)):
-        dr.scatter_add(grad_a, mi.Float64(g * (1.0 - t)), k, ok)
-        dr.scatter_add(grad_a, mi.Float64(g * t), k1, ok & (k1 != k))
+    _hat_scatter(grad_a, 0, dr.select(ok, g1, 0.0), dr.select(ok, g3, 0.0), at1, at3)
     return w_a, w_b, scale, ~ok
+
+
+def _hat_scatter(target, base, v1, v3, at1, at3):
+    """Scatter-add ``v1`` and ``v3`` (per piece: a share by its quarter points' interpolants, ``at1``, ``at3`` their
+    ``(k, k1, t)``) into ``target`` at ``base`` + the points by their hat weights 1 - t and t (k1 only where it is
+    not k). Where both quarter points read the same two points (all but the pieces within rounding of a break),
+    the two shares go in one scatter per point: 2 scatters a piece, not 4 (review175: the reverse pass's 16
+    Float64 scatter-adds a piece were half its time: 0.88 s, 0.41 s without the colours' 12, at 64 points). Each
+    share is taken to float64 before the two are added, as before."""
+    k_1, k1_1, t_1 = at1
+    k_3, k1_3, t_3 = at3
+    same = (k_3 == k_1) & (k1_3 == k1_1)
+    w1, w3 = mi.Float64(v3 * (1.0 - t_3)), mi.Float64(v3 * t_3)
+    dr.scatter_add(target, mi.Float64(v1 * (1.0 - t_1)) + dr.select(same, w1, 0.0), base + k_1)
+    dr.scatter_add(target, mi.Float64(v1 * t_1) + dr.select(same, w3, 0.0), base + k1_1, k1_1 != k_1)
+    dr.scatter_add(target, w1, base + k_3, ~same)
+    dr.scatter_add(target, w3, base + k1_3, ~same & (k1_3 != k_3))
 
 
 def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp, opacity):
