@@ -10,8 +10,8 @@ falling): on the MNI scan 75 % of the 64-point TF's 9.5 M pieces and 58 % of the
 (``method="reverse"``, the default): the walk starts at the first break ahead (a binary search,
 ``_breaks_behind``; C and tau keep their bits), the count is the loop's cuts alone (``_piece_bound``, no piece
 evaluated), and the opacities' share is one reverse pass per piece (by its two quarter points' opacities, then to
-the points by their interpolation weights). Measured (BENCHMARKS.md, review175): the 64-point TF's table adjoint
-about 8 times faster, the 7-point one 1.3 to 1.7 times.
+the points by their interpolation weights). Measured (BENCHMARKS.md, review175; a loaded machine, alternated in
+one process): the 64-point TF's table adjoint 4.9 to 7.9 times faster, the 7-point one 1.8 to 2.5 times.
 
 The bound against review171's pieces: the same pieces (the skipped ones add exactly 0), the same float32 primal
 of each; the derivative of each piece is taken by the chain rule in another order (reverse: by each quarter
