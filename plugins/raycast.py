@@ -714,7 +714,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                         # op's dr.isolate_grad() scope (review143: "tried to forward-propagate derivatives across
                         # edge a2 -> a4"), so that case keeps the evaluated loop
                         partial = plan_inputs is not None and getattr(R.scattering(scene), "medium", None) is not None
-                        plan.loop_mode = "evaluated" if plan.nested_loops or partial else self.forward_loop_mode
+                        # (several media: one plan per volume, marched by march_volumes; review181)
+                        for p in (plan if isinstance(plan, list) else [plan]):
+                            p.loop_mode = "evaluated" if p.nested_loops or partial else self.forward_loop_mode
                         L, aovs = R.sample(scene, ray, mi.Bool(True), sampler, plan=plan)
                         if self.forward_splat_tangent:
                             # the rays' derivative first, evaluated in one kernel, then splatted as an image

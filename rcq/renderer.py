@@ -24,7 +24,9 @@ directions come from one seed per ray shared by the volumes.
 Their gradients (review167): one medium held by several shapes is one volume's, its pieces marched and
 replayed as that volume's intervals (:func:`rcq.march.march.march`; its shadow walk differentiates the
 pieces in it); several media take each medium's ``sigma_t.data`` in reverse mode
-(:meth:`VolumeRenderer._media_backward`: the primal march and its replay by ``march_volumes``).
+(:meth:`VolumeRenderer._media_backward`: the primal march and its replay by ``march_volumes``), and since
+review181 the integrator's TF arrays and Phong coefficients too, with Phong shading, and forward mode (the
+gradient plan one plan per volume, marched by ``march_volumes`` with the tangents).
 """
 
 from __future__ import annotations
@@ -183,10 +185,12 @@ ALBEDO_KEYS = ("albedo.data", "albedo.value.value")
 _SEVERAL_VOLUMES_HINT = (
     "raycast differentiates a scene of one medium (in one shape or several shapes): its sigma_t.data, the albedo "
     "(albedo.data of a gridvolume, albedo.value.value of a constant; physical mode) and the integrator's TF and "
-    "Phong arrays, reverse and forward; of several media, each medium's sigma_t.data in reverse mode (dr.backward) "
-    "where every volume is rendered by physical absorption (no single scattering) or a post-classified unshaded TF "
-    "(review167). To optimise these volumes otherwise: render one medium per scene for gradients (the "
-    "others in a scene of their own; what they shadow or scatter is then left out of its image), or put them into "
+    "Phong arrays, reverse and forward; of several media, each medium's sigma_t.data and the integrator's TF "
+    "arrays (tf_points_color, tf_points_alpha) and Phong coefficients, reverse (dr.backward) and forward "
+    "(dr.forward_to, dr.forward_from), where every volume is rendered by physical absorption (no single "
+    "scattering) or a post-classified TF, unshaded or shaded by Phong (review167, review181). To optimise these "
+    "volumes otherwise: render one medium per scene for gradients (the others in a scene of their own; what they "
+    "shadow or scatter is then left out of its image), or put them into "
     "one gridvolume of one medium (held by all their shapes: one medium may be the interior of several shapes), "
     "or differentiate with Mitsuba's prbvolpath, which takes several "
     "media (mi.render(scene, params, integrator=mi.load_dict({'type': 'prbvolpath'}))); or disable the gradients "
@@ -1377,13 +1381,20 @@ class VolumeRenderer:
                             f"gradients of a scene with several volumes ({_volume_names(grids)}) are not supported "
                             f"(the volume {g.shape_id!r} has gradients enabled on its {', '.join(map(repr, asked))}): "
                             + _SEVERAL_VOLUMES_HINT)
+                arrays = [k for k, v in self.gradient_arrays.items() if dr.grad_enabled(v)]
+                takes = set(TF_ARRAYS) | (set(PHONG_ARRAYS) if self.several_media_shading else set())
+                if arrays and self.several_media and self.several_media_tf and set(arrays) <= takes:
+                    # the integrator's TF colours and opacities, through every volume it classifies, and Phong's
+                    # coefficients (review181)
+                    return {**media, **{k: self.gradient_arrays[k] for k in arrays}}
                 if media:
-                    arrays = [k for k, v in self.gradient_arrays.items() if dr.grad_enabled(v)]
                     if arrays:
                         raise OptionError(
                             f"gradients of a scene with several volumes ({_volume_names(grids)}) take each "
-                            "medium's sigma_t.data alone, not the integrator's "
-                            f"{', '.join(map(repr, arrays))}: " + _SEVERAL_VOLUMES_HINT)
+                            "medium's sigma_t.data and the integrator's TF arrays (tf_points_color, "
+                            "tf_points_alpha), not the integrator's "
+                            f"{', '.join(map(repr, [k for k in arrays if k not in TF_ARRAYS]))}: "
+                            + _SEVERAL_VOLUMES_HINT)
                     return media
             for key in ("sigma_t.data", "sigma_t.value.value", "scale"):
                 if key in params and dr.grad_enabled(params[key]):
@@ -1442,6 +1453,10 @@ class VolumeRenderer:
         opts = self.gradient_options(scene, inputs)
         grids = self.grids(scene)
         grid = grids[0]
+        if len(grids) > 1 and self.several_media_forward:
+            # several media (review181): each volume's plan, the asked media's data and the integrator's TF arrays
+            # attached (what _media_backward marches), for forward mode's march through march_volumes
+            return self._media_plans(scene, inputs)
         if len(grids) > 1:
             raise OptionError(
                 f"a forward-mode derivative (dr.forward) of a scene with several volumes ({_volume_names(grids)}) "
@@ -1581,7 +1596,8 @@ class VolumeRenderer:
         _check_differentiable(opts, inputs)
         grids = self.grids(scene)
         grid = grids[0]
-        if len(grids) > 1 and inputs and all("@" in k for k in inputs):
+        if len(grids) > 1 and inputs and self.several_media and all("@" in k or k in TF_ARRAYS + PHONG_ARRAYS
+                                                                     for k in inputs):
             return self._media_gradient_options(scene, inputs)
         if len(grids) > 1 or (len(grid.shapes) > 1 and not self.one_medium_as_intervals):
             asked = f" (gradients enabled on {', '.join(map(repr, sorted(inputs)))})" if inputs else ""
@@ -1607,12 +1623,33 @@ class VolumeRenderer:
     #: several media: reverse mode of each medium's sigma_t.data (physical absorption, TF post-classified;
     #: :meth:`_media_backward`, review167); False: every gradient of several media refused (the code before)
     several_media = True
+    #: several media: the integrator's TF arrays (tf_points_color, tf_points_alpha) differentiated too, through
+    #: every volume the integrator's TF classifies (review181); False: refused (the code before)
+    several_media_tf = True
+    #: several media: forward mode (dr.forward_to, dr.forward_from) of what the reverse mode takes there, the
+    #: gradient plan one plan per volume (:meth:`gradient_plan`, review181); False: refused (the code before)
+    several_media_forward = True
+    #: several media: Phong shading (shading='phong', post-classified) differentiated too, the data's gradient
+    #: through the normals and the Phong coefficients (review181); False: refused (the code before)
+    several_media_shading = True
+    #: several media's reverse mode: each asked medium's padded array a leaf of its own, the replay's AD gathering
+    #: there and :func:`rcq.volume.lookup.fold_padding` taking it to the tensor (review181: through the padding
+    #: gather itself, a shaded medium between two pieces of another, unasked, got no gradient: 0 on those rays);
+    #: False: Dr.Jit's adjoint of the padding gather inside the replay's loops (the code before)
+    media_padded_leaf = True
 
     @staticmethod
     def _media_input_names(grids, inputs) -> list:
-        """The several media's asked inputs (``sigma_t.data@i``) by the names a user knows."""
-        return [f"{(grids[int(k.split('@')[1])].shape_id or grids[int(k.split('@')[1])].medium.id())!r}'s "
+        """The several media's asked inputs (``sigma_t.data@i``, the integrator's TF arrays) by the names a user
+        knows."""
+        return [f"'integrator.{k}'" if "@" not in k else
+                f"{(grids[int(k.split('@')[1])].shape_id or grids[int(k.split('@')[1])].medium.id())!r}'s "
                 f"{k.split('@')[0]!r}" for k in inputs]
+
+    def _takes_integrator_tf(self, g) -> bool:
+        """Whether the volume of ``g`` is classified by the integrator's own TF (no ``volume_tf`` of its own):
+        the integrator's TF arrays reach its image."""
+        return self.options.for_volume(self._tf_key(g)) is self.options
 
     def _media_gradient_options(self, scene, inputs: dict):
         """:meth:`gradient_options` of several media whose sigma_t.data is asked (``sigma_t.data@i``): each
@@ -1620,10 +1657,24 @@ class VolumeRenderer:
         grids = self.grids(scene)
         names = ", ".join(self._media_input_names(grids, inputs))
         for key in inputs:
+            if "@" not in key:
+                continue
             g = grids[int(key.split("@")[1])]
             opts = self.options.for_volume(self._tf_key(g))
             _check_differentiable(opts, {"sigma_t.data": inputs[key]})
             _check_piecewise_constant(opts, {"sigma_t.data": inputs[key]})
+        tf_inputs = {k: v for k, v in inputs.items() if k in TF_ARRAYS}
+        arrays = {k: v for k, v in inputs.items() if "@" not in k}
+        if arrays:  # the integrator's TF arrays and Phong coefficients (review181)
+            _check_differentiable(self.options, arrays)
+            _check_tf_arrays(self.options, arrays)
+        if tf_inputs:
+            if not any(self._takes_integrator_tf(g) for g in grids):
+                asked = ", ".join("integrator." + k for k in tf_inputs)
+                raise OptionError(
+                    f"a gradient is asked of {asked}, but 'volume_tf' gives every volume ({_volume_names(grids)}) "
+                    "its own TF: the integrator's TF does not reach the image; put the TF on the integrator (leave "
+                    "a volume out of volume_tf) to differentiate it")
         for g in grids:
             opts = self.options.for_volume(self._tf_key(g))
             why = None
@@ -1631,23 +1682,25 @@ class VolumeRenderer:
                 why = f"the medium of {g.shape_id!r} scatters light (single scattering's shadow rays cross the media)"
             elif opts.tf is not None and opts.order != "post":
                 why = f"the volume {g.shape_id!r} is rendered with order={opts.order!r}"
-            elif opts.tf is not None and opts.shading != "none":
+            elif opts.tf is not None and opts.shading != "none" and not self.several_media_shading:
                 why = f"the volume {g.shape_id!r} is shaded (shading={opts.shading!r})"
             elif opts.error_target > 0.0:
                 why = f"error_target={opts.error_target:g} steps each ray by its own bound"
             if why is not None:
                 raise OptionError(
                     f"gradients of a scene with several volumes ({_volume_names(grids)}; gradients enabled on "
-                    f"{names}) take each medium's sigma_t.data in reverse mode where every volume is rendered by "
-                    "physical absorption (no single scattering) or a post-classified unshaded TF, but " + why + ": "
-                    + _SEVERAL_VOLUMES_HINT)
+                    f"{names}) take each medium's sigma_t.data and the integrator's TF and Phong arrays, reverse "
+                    "and forward, where every volume is rendered by physical absorption (no single scattering) or a "
+                    "post-classified TF (unshaded or Phong), but " + why + ": " + _SEVERAL_VOLUMES_HINT)
         return self.options
 
-    def _media_plans(self, scene, inputs: dict) -> list:
+    def _media_plans(self, scene, inputs: dict, leaf: bool = False) -> list:
         """The plans of several media for their gradient: the asked media's lookup attached to the scene's tensor
         (a padded copy, :meth:`rcq.volume.lookup.DataLookup.attached`; the replay's AD gathers scatter into
         it), every volume's plan built afresh without empty-space skipping (the gradient is the one without
-        it), so that the primal and its replay march the same bits."""
+        it), so that the primal and its replay march the same bits; the integrator's TF arrays and Phong
+        coefficients attached where asked (review181). ``leaf`` (reverse mode, :attr:`media_padded_leaf`): the
+        padded copy a leaf of its own (``leaf_of`` the tensor), folded to the tensor after the replay."""
         self._media_gradient_options(scene, inputs)
         grids = self.grids(scene)
         lights, view = self._lights_and_view(scene)
@@ -1656,10 +1709,18 @@ class VolumeRenderer:
             for i, g in enumerate(grids):
                 key = f"sigma_t.data@{i}"
                 opts = self.options.for_volume(self._tf_key(g)).with_(empty_space_skipping=False)
+                # the integrator's TF arrays attached where its TF classifies this volume (review181)
+                tf_inputs = ({k: v for k, v in inputs.items() if k in TF_ARRAYS} if self._takes_integrator_tf(g)
+                             else {})
+                tf_inputs.update({k: v for k, v in inputs.items() if k in PHONG_ARRAYS})  # (every volume's)
                 if key in inputs:
-                    g = dataclasses.replace(g, lookup=DataLookup.attached(inputs[key].array, g.resolution, g.wrap,
-                                                                          g.filter))
-                out.append(make_plan(g, _AttachedOptions(opts, {}), self._volume_lights(g, lights), view,
+                    lookup = DataLookup.attached(inputs[key].array, g.resolution, g.wrap, g.filter)
+                    if leaf and self.media_padded_leaf:
+                        lookup.array = dr.detach(lookup.array)
+                        dr.enable_grad(lookup.array)
+                        lookup.leaf_of = inputs[key].array
+                    g = dataclasses.replace(g, lookup=lookup)
+                out.append(make_plan(g, _AttachedOptions(opts, tf_inputs), self._volume_lights(g, lights), view,
                                      caches=new_caches(), behind=self.behind(scene, grids)))
         return out
 
@@ -1669,7 +1730,7 @@ class VolumeRenderer:
         state in ray order) gives each ray's final compensated state; the replay walks the same pieces with the
         same sampler state and back-propagates each segment through Dr.Jit's AD into the attached lookups (the
         replay pattern of one volume: its memory does not grow with the steps)."""
-        plans = self._media_plans(scene, inputs)
+        plans = self._media_plans(scene, inputs, leaf=True)
         keep = {}
         with dr.suspend_grad():
             C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True), None if sampler is None else sampler.clone(),
@@ -1681,6 +1742,15 @@ class VolumeRenderer:
             replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None), T)
             self.trace(scene, ray, mi.Bool(True), sampler, plan=plans, replay=replay,
                        camera_checked=not self.backward_checks_camera)
+            dr.eval()
+            for p in plans:  # each asked medium's padded leaf's gradient to its tensor (media_padded_leaf)
+                tensor = getattr(p.grid.lookup, "leaf_of", None)
+                if tensor is None:
+                    continue
+                with dr.resume_grad():
+                    folded = fold_padding(dr.grad(p.grid.lookup.array), p.grid.resolution)
+                    dr.eval(folded)
+                    dr.backward_from(tensor * folded, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             dr.eval()
 
     def random_beyond_pixels(self, scene) -> bool:
