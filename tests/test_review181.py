@@ -7,8 +7,9 @@ coefficients raised OptionError. Now the TF arrays and the Phong coefficients ar
 gradient plan (the integrator's TF where no ``volume_tf`` replaces it), forward mode marches those plans by
 ``march_volumes`` with the tangents set, and shading='phong' is taken. The reverse mode's padded data copy is a leaf
 of its own, folded to the tensor after the replay (``VolumeRenderer.media_padded_leaf``): through Dr.Jit's adjoint of
-the padding gather inside the replay's loops a shaded medium between two pieces of another, unasked medium got
-no gradient on those rays (0 in place of 0.257, ...).
+the padding gather inside the replay's loops a medium between two pieces of another, unasked medium got a wrong
+gradient, physical and TF post alike (review167's reverse mode: 0.55 and 1.11 of the largest entry off), and with
+Phong none on those rays (0 in place of 0.257, ...).
 
 The scene: medium A (its own 4x5x6 grid) held by two spheres s0 and s2, medium B (another grid) by the sphere s1
 between them, radius 0.4, centres along x; 40 rays, half from z = 3 (one sphere each at most, some miss all), half
@@ -196,6 +197,34 @@ def _twin_loss_of(scene, o, d, dL, key):
     return x0.astype(np.float64), loss
 
 
+# -- review167's reverse mode: a medium between two pieces of another ---------------------------------------------
+
+@pytest.mark.parametrize("mode", ["physical", "post"])
+def test_a_medium_between_two_pieces_of_another_has_its_data_gradient(mode, monkeypatch):
+    """Medium B's data alone asked, its sphere between medium A's two (the rays along x cross A, B, A): review167's
+    reverse mode (each medium's sigma_t.data, unshaded), whose replay took the gradient through Dr.Jit's adjoint of
+    the padding gather inside its loops, gave B another gradient (measured along a random direction: physical
+    +0.0662 where forward mode and the twin give -0.0369, TF post -0.0905 for -0.1459). Now, the padded copy a leaf
+    folded after the replay (media_padded_leaf), within 2e-4 of the twin's largest central difference (measured
+    3.6e-7 physical, 4.8e-7 post); with media_padded_leaf off the error is over 0.05 of it (measured 0.55 and
+    1.11). review167's tests had two spheres, each ray crossing A then B: no piece of A after B's."""
+    scene = _scene({} if mode == "physical" else TF)
+    o, d, dL = _rays()
+    key = KEY["B"]
+    x0, loss = _twin_loss_of(scene, o, d, dL, key)
+    g = _backward(scene, [key], o, d, dL)[key].reshape(x0.shape)
+    fd = _central(loss, x0)
+    err = np.abs(g - fd).max() / np.abs(fd).max()
+    print(f"{mode}: max|fd| {np.abs(fd).max():.4g}, error {err:.3g} of it")
+    assert np.abs(fd).max() > 0.05
+    assert err <= TOL, err
+    monkeypatch.setattr(type(scene.integrator().renderer), "media_padded_leaf", False)
+    before = _backward(scene, [key], o, d, dL)[key].reshape(x0.shape)
+    err_before = np.abs(before - fd).max() / np.abs(fd).max()
+    print(f"{mode}, through the padding gather: error {err_before:.3g}")
+    assert err_before > 0.05, err_before
+
+
 # -- (1) the TF's arrays, reverse mode ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize("key", ["integrator.tf_points_color", "integrator.tf_points_alpha"])
@@ -204,9 +233,10 @@ def test_the_tf_arrays_of_two_media_match_the_twin(key):
     ``dr.backward``). Before: through mi.render an OptionError ("gradients of a scene with several volumes
     (several media) are not supported (gradients enabled on 'tf_points_color')"; with a medium's data asked too,
     "... take each medium's sigma_t.data alone"), and ``VolumeRenderer.backward`` called as render_backward calls
-    it an IndexError ("list index out of range": the asked keys read as ``sigma_t.data@i``). Now the reverse gradient of the TF's colours or opacities is within 2e-4 of the largest
-    central difference of the float64 twin (measured 3.5e-7 colours, 2.2e-7 opacities), and it is both media's:
-    the twin with medium B's TF held differs from it by over 0.1 of its largest entry."""
+    it an IndexError ("list index out of range": the asked keys read as ``sigma_t.data@i``). Now the reverse
+    gradient of the TF's colours or opacities is within 2e-4 of the largest central difference of the float64 twin
+    (measured 3.5e-7 colours, 2.2e-7 opacities), and it is both media's: the twin with medium B's TF held differs
+    from it by over 0.1 of its largest entry."""
     scene = _scene(TF)
     o, d, dL = _rays()
     g = _backward(scene, [key], o, d, dL)[key]
