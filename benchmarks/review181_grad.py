@@ -24,6 +24,9 @@ def main() -> None:
     add_variant(ap)
     ap.add_argument("--res", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=6)
+    ap.add_argument("--leaf-ab", action="store_true",
+                    help="instead: review167's data reverse mode with VolumeRenderer.media_padded_leaf on and off, "
+                         "alternated (the fold after the replay against the padding gather's adjoint inside it)")
     args = ap.parse_args()
     import drjit as dr
     import mitsuba as mi
@@ -72,6 +75,29 @@ def main() -> None:
              ("Phong, data + diffuse, reverse", phong, data + ["integrator.diffuse"], "reverse"),
              ("Phong, data, forward", phong, data, "forward"),
              ("(review167's) TF post, data, reverse", tf, data, "reverse"))
+    if args.leaf_ab:
+        from rcq.renderer import VolumeRenderer
+        for name, integrator in (("physical", {}), ("TF post", tf)):
+            sc = scene(integrator, True)
+            p = mi.traverse(sc)
+            times = {True: [], False: []}
+            for k in data:
+                dr.enable_grad(p[k])
+            p.update()
+            for r in range(args.repeats):
+                for leaf in (True, False):
+                    VolumeRenderer.media_padded_leaf = leaf
+                    t0 = time.perf_counter()
+                    dr.backward(dr.sum(mi.render(sc, p, spp=1, seed=r), axis=None))
+                    dr.eval([dr.grad(p[k]) for k in data])
+                    dr.sync_thread()
+                    times[leaf].append(time.perf_counter() - t0)
+                    for k in data:
+                        dr.set_grad(p[k], 0)
+            a, b = statistics.median(times[True][1:]), statistics.median(times[False][1:])
+            print(f"| two media, {name}, data reverse | {a * 1e3:.1f} | {b * 1e3:.1f} | {a / b:.2f} |", flush=True)
+        VolumeRenderer.media_padded_leaf = True
+        return
     for name, integrator, keys, mode in cases:
         sc = scene(integrator, True)
         if integrator.get("shading") == "phong":
