@@ -188,7 +188,8 @@ _SEVERAL_VOLUMES_HINT = (
     "Phong arrays, reverse and forward; of several media, each medium's sigma_t.data and the integrator's TF "
     "arrays (tf_points_color, tf_points_alpha) and Phong coefficients, reverse (dr.backward) and forward "
     "(dr.forward_to, dr.forward_from), where every volume is rendered by physical absorption (no single "
-    "scattering) or a post-classified TF, unshaded or shaded by Phong (review167, review181). To optimise these "
+    "scattering) or a post- or pre-classified TF, unshaded or shaded by Phong (review167, review181). To optimise "
+    "these "
     "volumes otherwise: render one medium per scene for gradients (the others in a scene of their own; what they "
     "shadow or scatter is then left out of its image), or put them into "
     "one gridvolume of one medium (held by all their shapes: one medium may be the interior of several shapes), "
@@ -1637,6 +1638,9 @@ class VolumeRenderer:
     #: gather itself, a shaded medium between two pieces of another, unasked, got no gradient: 0 on those rays);
     #: False: Dr.Jit's adjoint of the padding gather inside the replay's loops (the code before)
     media_padded_leaf = True
+    #: several media: order='pre' differentiated too (review181), each pre-classified volume's grid classified
+    #: afresh from the attached data and TF arrays (the replay's AD through it); False: refused (the code before)
+    several_media_pre = True
 
     @staticmethod
     def _media_input_names(grids, inputs) -> list:
@@ -1680,7 +1684,7 @@ class VolumeRenderer:
             why = None
             if opts.tf is None and self.scattering(scene, g) is not None:
                 why = f"the medium of {g.shape_id!r} scatters light (single scattering's shadow rays cross the media)"
-            elif opts.tf is not None and opts.order != "post":
+            elif opts.tf is not None and opts.order not in (("post", "pre") if self.several_media_pre else ("post",)):
                 why = f"the volume {g.shape_id!r} is rendered with order={opts.order!r}"
             elif opts.tf is not None and opts.shading != "none" and not self.several_media_shading:
                 why = f"the volume {g.shape_id!r} is shaded (shading={opts.shading!r})"
@@ -1691,7 +1695,7 @@ class VolumeRenderer:
                     f"gradients of a scene with several volumes ({_volume_names(grids)}; gradients enabled on "
                     f"{names}) take each medium's sigma_t.data and the integrator's TF and Phong arrays, reverse "
                     "and forward, where every volume is rendered by physical absorption (no single scattering) or a "
-                    "post-classified TF (unshaded or Phong), but " + why + ": " + _SEVERAL_VOLUMES_HINT)
+                    "post- or pre-classified TF (unshaded or Phong), but " + why + ": " + _SEVERAL_VOLUMES_HINT)
         return self.options
 
     def _media_plans(self, scene, inputs: dict, leaf: bool = False) -> list:
@@ -1720,6 +1724,7 @@ class VolumeRenderer:
                         dr.enable_grad(lookup.array)
                         lookup.leaf_of = inputs[key].array
                     g = dataclasses.replace(g, lookup=lookup)
+                # (order='pre': the classified grid classified afresh from the attached data and TF arrays)
                 out.append(make_plan(g, _AttachedOptions(opts, tf_inputs), self._volume_lights(g, lights), view,
                                      caches=new_caches(), behind=self.behind(scene, grids)))
         return out

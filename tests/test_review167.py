@@ -433,13 +433,13 @@ def _refusal(scene, keys, forward=False):
 
 
 def test_what_several_media_do_not_take_is_refused_saying_what_is_supported():
-    """The cases of several media not finished stay refused, each saying what is supported: a pre-classified TF
-    (forward mode, refused here until review181: tests/test_review181.py), single scattering (a sun with albedo
-    0.6: its shadow rays cross the media), and a medium's albedo asked; the message names the asked parameters
-    and says that one medium (in one shape or several shapes) is differentiated and one medium may be the
-    interior of several shapes."""
-    said = _refusal(_two_media({**TF, "order": "pre"}), ["s1.interior_medium.sigma_t.data"], forward=True)
-    assert "order='pre'" in said and "reverse and forward" in said and "'s1'" in said, said
+    """The cases of several media not finished stay refused, each saying what is supported: a pre-integrated
+    TF (forward mode and order='pre', refused here until review181: tests/test_review181.py), single scattering (a
+    sun with albedo 0.6: its shadow rays cross the media), and a medium's albedo asked; the message names the
+    asked parameters and says that one medium (in one shape or several shapes) is differentiated and one medium
+    may be the interior of several shapes."""
+    said = _refusal(_two_media({**TF, "order": "preintegrated"}), ["s1.interior_medium.sigma_t.data"], forward=True)
+    assert "order='preintegrated'" in said and "reverse and forward" in said and "'s1'" in said, said
     said = _refusal(_two_media({}, albedo=0.6, light=True), ["s0.interior_medium.sigma_t.data"])
     assert "physical absorption (no single scattering)" in said and "scatters light" in said, said
     for what in ("one medium (in one shape or several shapes)", "one medium may be the interior of several shapes",

@@ -415,15 +415,42 @@ def test_phong_shaded_media_have_their_gradients(key, monkeypatch):
         assert abs(before - fd) > 0.1 * abs(fd)
 
 
+# -- (4) pre-classified order --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("integrator,sun", [({**TF, "order": "pre"}, False),
+                                            ({**TF, "order": "pre", "interpolation": "goss"}, False),
+                                            ({**PHONG, "order": "pre"}, True)], ids=["pre", "goss", "pre-phong"])
+@pytest.mark.parametrize("key", [KEY["A"], KEY["B"], "integrator.tf_points_color"])
+def test_pre_classified_media_have_their_gradients(integrator, sun, key):
+    """order='pre' (each volume's grid classified, then interpolated; Goss's opacity-weighted colours; Phong shading
+    the voxels for the view): each medium's data and the TF's colours. Before: OptionError "... is rendered with
+    order='pre'". Now the reverse gradient along a random direction is within 2e-4 of the twin's central difference
+    along it (the twin classifies the voxels in float64, rcq.volume.classify's classify_voxels_ref; measured 4.5e-8
+    to 2.1e-6), and forward mode along it within 1e-5 of it."""
+    scene = _scene(integrator, sun=sun)
+    o, d, dL = _rays()
+    x0, loss = _twin_loss_of(scene, o, d, dL, key)
+    t = np.random.default_rng(4).uniform(-1, 1, x0.shape)
+    rev = float(np.sum(_backward(scene, [key], o, d, dL)[key].reshape(x0.shape) * t))
+    fwd = float(np.sum(dL * _forward(scene, {key: t}, o, d)))
+    h = 1e-4
+    fd = (loss(x0 + h * t) - loss(x0 - h * t)) / (2 * h)
+    print(f"{integrator.get('interpolation', '')}{integrator.get('shading', '')} {key}: rev {rev:+.6e} "
+          f"fwd {fwd:+.6e} twin {fd:+.6e} ({abs(rev - fd) / abs(fd):.2g})")
+    assert abs(fd) > 0.01
+    assert abs(rev - fd) <= TOL * abs(fd)
+    assert abs(fwd - rev) <= 1e-5 * abs(fd)
+
+
 # -- what stays refused ---------------------------------------------------------------------------------------------
 
 @pytest.mark.filterwarnings("ignore:the 6x5x4-voxel medium")
 def test_what_several_media_do_not_take_is_refused_saying_what_is_supported():
     """Still refused by mi.render before the forward render (a backward or a forward derivative to follow), the
     message saying what several media take now (each medium's data, the TF's and Phong's arrays, reverse and
-    forward, physical absorption or a post-classified TF, unshaded or Phong): a pre-classified TF, single
+    forward, physical absorption or a post- or pre-classified TF, unshaded or Phong): a pre-integrated TF, single
     scattering (a sun, albedo 0.6), error_target. Before, the message said "in reverse mode" and "unshaded"."""
-    for integ, kw, why in (({**TF, "order": "pre"}, {}, "order='pre'"),
+    for integ, kw, why in (({**TF, "order": "preintegrated"}, {}, "order='preintegrated'"),
                            ({}, {"sun": True, "albedo": 0.6}, "scatters light"),
                            ({**TF, "error_target": 0.01}, {}, "error_target=0.01")):
         for forward in (False, True):

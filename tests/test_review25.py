@@ -190,7 +190,7 @@ def _two_volumes(integrator, shared=False):
 @pytest.mark.parametrize("case", ["albedo", "tf", "one volume, fixed point"])
 def test_a_gradient_the_scene_cannot_have_is_refused_at_the_forward_render(case):
     """A user enables a gradient in a scene with two volumes (on one's albedo, or on the TF's opacities with
-    order='pre'; post-classified, review181 differentiates them: tests/test_review181.py), or on
+    order='preintegrated'; post- and pre-classified, review181 differentiates them: tests/test_review181.py), or on
     a setting without a derivative (a scene whose one medium two shapes hold, and each medium's ``sigma_t.data``
     of several, were refused too until review167, which differentiates them: tests/test_review167.py)
     (``accumulation_bits=12``), and runs ``img = mi.render(scene, params=params); dr.backward(loss(img))``.
@@ -203,9 +203,9 @@ def test_a_gradient_the_scene_cannot_have_is_refused_at_the_forward_render(case)
                                                                        "sky": SKY})
         key, said = "cube.interior_medium.sigma_t.data", "accumulation_bits=0"
     else:
-        # (the TF's opacities of two volumes post-classified are differentiated since review181: pre-classified
-        # stays refused)
-        scene = _two_volumes({"type": "raycast", **({**tf, "order": "pre"} if case == "tf" else {})},
+        # (the TF's opacities of two volumes post- or pre-classified are differentiated since review181:
+        # pre-integrated stays refused)
+        scene = _two_volumes({"type": "raycast", **({**tf, "order": "preintegrated"} if case == "tf" else {})},
                              shared=case == "shared")
         key = "integrator.tf_points_alpha" if case == "tf" else next(
             k for k in mi.traverse(scene).keys() if k.endswith("albedo.value.value"))
