@@ -266,7 +266,8 @@ def test_volume_tf_set_later_is_checked_too():
 
 def test_gradients_with_several_volumes_are_refused():
     """A medium's sigma_t.data of several: its reverse mode since review167 (tests/test_review167.py), named by the
-    volume's index (``sigma_t.data@i``); forward mode (the gradient plan) refused, and any other parameter."""
+    volume's index (``sigma_t.data@i``); forward mode (the gradient plan) since review181: one plan per volume, the
+    asked one's lookup attached (tests/test_review181.py; refused before); no parameter asked refused."""
     import drjit as dr
 
     scene = _scene({"type": "raycast"}, {k: _volume(**v) for k, v in TWO.items()})
@@ -277,7 +278,10 @@ def test_gradients_with_several_volumes_are_refused():
     R = scene.integrator().renderer
     inputs = R.gradient_inputs(scene)
     assert len(inputs) == 1 and next(iter(inputs)).startswith("sigma_t.data@")
-    with pytest.raises(OptionError, match=r"forward-mode derivative .* several volumes \(.*'right'.*\)"):
-        R.gradient_plan(scene, inputs=inputs)
+    plans = R.gradient_plan(scene, inputs=inputs)
+    right = [i for i, g in enumerate(R.grids(scene)) if g.shape_id == "right"]
+    assert len(plans) == 2 and right == [int(next(iter(inputs)).split("@")[1])]
+    with dr.resume_grad():
+        assert [dr.grad_enabled(p.grid.lookup.array) for p in plans] == [i in right for i in range(2)]
     with pytest.raises(OptionError, match="several volumes"):
         R.gradient_plan(scene, inputs={})
