@@ -1,9 +1,9 @@
-"""review181: the derivatives of two media that review181 added (the TF's arrays, forward mode, Phong shading)
-against the forward render of the same scene, in one process.
+"""review181: the derivatives of two media that review181 added (the TF's arrays, forward mode, Phong shading,
+order='pre') against the forward render of the same scene, in one process.
 
 Each case (two media, each a 48x32x32 grid over the box [-1.5, 1.5] x [-1, 1]^2, two balls of radius 0.5 inside it,
-an orthographic camera, 64^2, 1 spp; physical absorption, a post-classified linear TF, or that TF shaded by Phong
-with a sun): ``--repeats`` pairs of a forward render (no gradient enabled) and ``mi.render`` + the derivative
+an orthographic camera, 64^2, 1 spp; physical absorption, a post- or pre-classified linear TF, or that TF shaded by
+Phong with a sun): ``--repeats`` pairs of a forward render (no gradient enabled) and ``mi.render`` + the derivative
 (``dr.backward`` of the image's sum, or ``dr.forward_to`` with a tangent of 1 on every asked input), the first
 pair left out. Printed: the medians (ms) and their ratio, as a Markdown table row.
 
@@ -74,6 +74,9 @@ def main() -> None:
              ("Phong, data, reverse", phong, data, "reverse"),
              ("Phong, data + diffuse, reverse", phong, data + ["integrator.diffuse"], "reverse"),
              ("Phong, data, forward", phong, data, "forward"),
+             ("TF pre, data, reverse", {**tf, "order": "pre"}, data, "reverse"),
+             ("TF pre, TF arrays, reverse", {**tf, "order": "pre"}, arrays, "reverse"),
+             ("TF pre, data, forward", {**tf, "order": "pre"}, data, "forward"),
              ("(review167's) TF post, data, reverse", tf, data, "reverse"))
     if args.leaf_ab:
         from rcq.renderer import VolumeRenderer
