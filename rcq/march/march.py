@@ -298,6 +298,12 @@ def _next_visit(i, lazy, active, gap_from, gap_to, advance, jump):
 #: read each segment's value one iteration ahead where the classification allows (tests switch it off)
 READ_AHEAD = True
 
+#: (review177) where the march reads ahead, carry the next segment's length from the read-ahead's bounds instead of
+#: computing the segment's bounds again, and classify the value with the TF's finite-value form
+#: (``classify.from_finite_value``: no infinity guard, no second clip of the opacity): the same bits with fewer
+#: instructions per sample (False: the loop as before, for A/B runs and tests)
+LEAN = True
+
 
 @dr.syntax
 def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, replay=None, piece: int = 0):
@@ -381,19 +387,32 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     ahead = (READ_AHEAD and (replay is None or replay.tf is not None) and table_lookup is None
              and getattr(lookup, "read_ahead", False) and (classify is None or value_of is not None))
 
+    # LEAN: where nothing else in the body needs the segment's bounds (no marks, no source), the read-ahead's
+    # length is carried; the value's classifier is the TF's finite-value form where the classifier offers it
+    carry = LEAN and ahead and mark is None and source is None
+    clipped = False
+    if LEAN and ahead and getattr(classify, "from_finite_value", None) is not None and not (
+            replay is not None and replay.tf is not None):
+        value_of, clipped = classify.from_finite_value, getattr(classify, "alpha_clipped", False)
     i = (n - j_hi) if reverse else mi.Float(j_lo)
     i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
     v_ahead = mi.Float(0.0)
+    len_ahead = mi.Float(0.0)
     if ahead:
         s, e = segments.bounds(n - 1.0 - i if reverse else i, t0, t1, dt, n, offset)
         v_ahead = lookup.eval(a + b * (0.5 * (s + e)))[0]
+        len_ahead = e - s
     loop_mode = plan.loop_mode
     while dr.hint(active, label="rcq_march", mode=loop_mode):
         j = n - 1.0 - i if reverse else i
-        s, e = segments.bounds(j, t0, t1, dt, n, offset)
-        length = e - s
-        t_mid = 0.5 * (s + e)
+        if dr.hint(carry, mode="scalar"):  # (the bounds' own length, one iteration ahead; s, e, t_mid unread)
+            s, e, t_mid = None, None, None
+            length = len_ahead
+        else:
+            s, e = segments.bounds(j, t0, t1, dt, n, offset)
+            length = e - s
+            t_mid = 0.5 * (s + e)
         if mark is not None:  # (the replay's cell is that of this very point: lookup.cell(a + b * t_mid))
             mark(a + b * t_mid, active)
         v = v_ahead
@@ -403,6 +422,8 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             i_next, lazy = _next_visit(i, lazy, active, gap_from, gap_to, advance, jump)
             s_next, e_next = segments.bounds(n - 1.0 - i_next if reverse else i_next, t0, t1, dt, n, offset)
             v_ahead = lookup.eval(a + b * (0.5 * (s_next + e_next)))[0]
+            if dr.hint(carry, mode="scalar"):
+                len_ahead = e_next - s_next
         # a segment shorter than the step (the sample_alpha's rule): the pre-integrated one's depth is then
         # the table's depth scaled (PreintegrationTable.partial_depth)
         partial = None if table_depth is None else ~((j + 1.0 < n) & ((j > 0.0) | (offset == 0.0)))
@@ -413,7 +434,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
                                                     replay is not None and replay.cells is not None,
                                                     (value_of, v) if ahead else None,
                                                     replay is not None and replay.tf is not None,
-                                                    table_depth, partial, (piece, j))
+                                                    table_depth, partial, (piece, j), clipped)
         if replay_step is not None:
             acc = replay_step(acc, tau, color, after)
         else:
@@ -431,12 +452,13 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
 
 def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length, t_mid, v_carried, reverse,
              sigma_scale, inv_h, dt, corrected, h, replaying, cells=False, ahead=None, tf_explicit=False,
-             table_depth=None, partial=None, sample=None):
+             table_depth=None, partial=None, sample=None, clipped=False):
     """One segment's ``(tau, color, alpha, v_carried)``: the loop body's optics (see :func:`_march_interval`).
 
     ``ahead``: ``(value_of, v)`` when the march read the segment's value ahead: the classifier's
     ``from_value`` (None in physical mode) and the value. ``sample``: ``(piece, j)``, the march sample's name
-    along its ray (:func:`_march_interval`), handed to the single-scattering source.
+    along its ray (:func:`_march_interval`), handed to the single-scattering source. ``clipped``: the classifier's
+    opacity is already clipped to [0, 1] (:func:`rcq.optics.opacity.neg_log1m`'s ``clipped``).
 
     Replaying, the pre-integrated front value is the carried one (the primal's
     bits) with the gradient of its own lookup added: the state stays detached;
@@ -479,7 +501,7 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         else:
             color, alpha = classify(a + b * t_mid, dr.fma(mi.Vector3f(d), t_mid, mi.Point3f(o)), V)
         r = (length * inv_h) if corrected else 1.0
-        tau = neg_log1m(alpha) * r
+        tau = neg_log1m(alpha, clipped=True) * r if clipped else neg_log1m(alpha) * r
         if tf_explicit:
             after = (*after, r)
     elif cells:  # physical mode's replay by cells (rcq.march.adjoint.Replay): the value's own derivative

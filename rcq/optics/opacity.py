@@ -44,7 +44,7 @@ EXPM1_SWITCH = 0.0625
 TAU_MAX = 1.0e6
 
 
-def neg_log1m(a):
+def neg_log1m(a, clipped: bool = False):
     r"""Optical depth of an opacity: :math:`-\ln(1-a)` for a in [0, 1].
 
     For :math:`a < 1/16` the series :math:`\sum_{k=1}^{7} a^k/k` is used. Its
@@ -58,8 +58,15 @@ def neg_log1m(a):
 
     The clip and the two guards are :mod:`rcq.optics.clamp`'s (Dr.Jit's bits for every non-NaN a; the
     bounds are not zeros of the sign that could differ).
+
+    ``clipped``: the caller's a is already clipped to [0, 1] (or NaN) by :func:`~rcq.optics.clamp.clip_of`, a
+    linear TF's opacity (review177). The clip is then the identity and is left out, and so is the clamp of tau
+    at ``TAU_MAX``, which no a reaches: the series is below 0.07 and the logarithm at most
+    :math:`-\ln 10^{-38} = 87.5` (a NaN a takes the logarithm's branch, of the guard's 1e-38: 87.5 too). The
+    same bits for every a.
     """
-    a = clip_of(a, 0.0, 1.0)
+    if not clipped:
+        a = clip_of(a, 0.0, 1.0)
     # Horner form of a*(1 + a/2 + a^2/3 + ... + a^6/7)
     p = dr.fma(a, 1.0 / 7.0, 1.0 / 6.0)
     p = dr.fma(a, p, 1.0 / 5.0)
@@ -72,7 +79,7 @@ def neg_log1m(a):
     tau = dr.select(a < LOG1P_SWITCH, series, direct)
     # a = 1 is opaque at any step: TAU_MAX, not -log(1e-38) = 87.5, which
     # divided by f = 64 would leave a fully opaque voxel 25 % transparent.
-    return dr.select(a >= 1.0, TAU_MAX, min_of(tau, TAU_MAX))
+    return dr.select(a >= 1.0, TAU_MAX, tau if clipped else min_of(tau, TAU_MAX))
 
 
 def one_minus_exp(tau):

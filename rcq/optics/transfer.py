@@ -272,11 +272,12 @@ class LinearTF:
         return lo, hi
 
     # -- kernel ------------------------------------------------------------
-    def eval(self, v):
-        """Dr.Jit: colour (``mi.Color3f``) and opacity (``mi.Float``) at ``v``."""
-        return self.eval_with_slopes(v)[:2]
+    def eval(self, v, finite: bool = False):
+        """Dr.Jit: colour (``mi.Color3f``) and opacity (``mi.Float``) at ``v``; ``finite``: the caller's word that
+        v is never infinite (a finite grid's lookup), which drops the guard for v = +-inf (:meth:`_finish`)."""
+        return self.eval_with_slopes(v, finite)[:2]
 
-    def eval_with_slopes(self, v):
+    def eval_with_slopes(self, v, finite: bool = False):
         r"""Dr.Jit: ``(colour, opacity, dcolour/dv, dopacity/dv)`` at ``v``; colour and opacity are
         :meth:`eval`'s, bit for bit (it is this with the slopes dropped).
 
@@ -306,7 +307,7 @@ class LinearTF:
             c_sel = dr.gather(mi.Vector4f, table, 2 * k)
             s_sel = dr.select(n == 0, 0.0, dr.gather(mi.Vector4f, table, 2 * k + 1))  # below the first: flat
             c_sel, s_sel = [c_sel[j] for j in range(4)], [s_sel[j] for j in range(4)]
-            return self._finish(v, x_sel, c_sel, s_sel)
+            return self._finish(v, x_sel, c_sel, s_sel, finite)
         X = [op(x) for x in pts[:, 0]]
         Cs = [[op(c) for c in row] for row in pts[:, 1:]]
         S = [[op(c) for c in row] for row in slopes]
@@ -319,13 +320,14 @@ class LinearTF:
             for j in range(4):
                 c_sel[j] = dr.select(m, Cs[k][j], c_sel[j])
                 s_sel[j] = dr.select(m, S[k][j], s_sel[j])
-        return self._finish(v, x_sel, c_sel, s_sel)
+        return self._finish(v, x_sel, c_sel, s_sel, finite)
 
     @staticmethod
-    def _finish(v, x_sel, c_sel, s_sel):
-        """The segment's line at v, clipped, and its slopes where it is not clipped."""
+    def _finish(v, x_sel, c_sel, s_sel, finite: bool = False):
+        """The segment's line at v, clipped, and its slopes where it is not clipped. ``finite``: v is never
+        +-inf, so the guard below selects v - x_sel on every lane and is left out (the same bits; review177)."""
         # v = +-inf lies beyond the ends, where every slope is 0: 0 * inf would be NaN, not the end value
-        dv = dr.select(dr.isinf(v), 0.0, v - x_sel)
+        dv = v - x_sel if finite else dr.select(dr.isinf(v), 0.0, v - x_sel)
         raw = [dr.fma(s_sel[j], dv, c_sel[j]) for j in range(4)]
         # Rounding can push a steep segment a hair past its end values. (clip_of: dr.clip's bits for every
         # non-NaN value, rcq.optics.clamp; raw is finite for finite v, and v = +-inf gives the end values)

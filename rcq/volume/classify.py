@@ -25,6 +25,7 @@ import numpy as np
 
 from rcq.errors import OptionError
 from rcq.optics.shade import blinn_phong, blinn_phong_ref, gradient_norm, view_vector
+from rcq.optics.transfer import LinearTF
 from rcq.options import RaycastOptions
 from rcq.volume.gradient import gradient, gradient_ref
 from rcq.volume.grid import Grid, check_pre_memory
@@ -85,6 +86,12 @@ def post_classifier(grid: Grid, opts: RaycastOptions, lights):
     if not need_g:
         # the march may look the value up itself (one sample ahead): unshaded, the TF of v is all
         classify.from_value = lambda v: _classify_value(opts.tf, v, None, h)
+        if type(opts.tf) is LinearTF and max(abs(x) for x in grid.value_range()) < 1e38:
+            # (review177) the same values with less work, for the march's read-ahead: the lookup interpolates
+            # finite values below 1e38, so v is finite (no infinity guard in the TF), and the opacity is the
+            # TF's clip (rcq.optics.opacity.neg_log1m(alpha, clipped=True) skips its own)
+            classify.from_finite_value = lambda v: opts.tf.eval(v, finite=True)
+            classify.alpha_clipped = True
         if hasattr(type(opts.tf), "eval_with_slopes"):  # a linear TF (not one of attached arrays)
             # the replay by cells' explicit adjoint (rcq.march.adjoint.Replay.by_cells): the TF's slopes too
             classify.with_slopes = opts.tf.eval_with_slopes
