@@ -2,9 +2,10 @@
 
 The throughput scene (256^3, f = 2, post, unshaded, ``throughput.py``'s), each version its own cached kernel,
 alternated frame by frame in one process (each round starts with the next version), paired medians of time per
-sample over ``now``'s; ``same`` is ``now`` again (A/A). With ``--dump DIR`` each version's march kernel IR is
-written there and counted by ``kernel_asm.py`` (LLVM 19 -O3, the march's loop), beside the plain Dr.Jit march's
-(``baseline.plain_march``) and the lookup-only loop's.
+sample over ``now``'s (the frame's, and the march kernel's own from Dr.Jit's kernel history); ``same`` is
+``now`` again (A/A). With ``--dump DIR`` each version's march kernel IR is written there, to be counted by
+``kernel_asm.py`` (LLVM 19 -O3, the march's loop), beside the plain Dr.Jit march's (``baseline.plain_march``)
+and the lookup-only loop's.
 
 Versions named ``probe_*`` change the image (they measure a part's cost, nothing to keep):
 
@@ -156,26 +157,32 @@ def main(argv=None) -> int:
         lk, _ = lookup_frame(DataLookup(sphere_density(args.n), "float32"), args.res, 256)
         grab(lk, f"{args.dump}/lookup_only.ll")
     t = {v: [] for v in args.versions}
+    kt = {v: [] for v in args.versions}  # the march kernel's own time (the frame's longest kernel)
     order = list(args.versions)
     for r in range(args.rounds):
         for v in order[r % len(order):] + order[:r % len(order)]:
             with patches(v, renderer):
-                t0 = time.perf_counter()
-                frame()
-                t[v].append(time.perf_counter() - t0)
+                dr.kernel_history()
+                with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+                    t0 = time.perf_counter()
+                    frame()
+                    t[v].append(time.perf_counter() - t0)
+                    hist = dr.kernel_history((dr.KernelType.JIT,))
+                kt[v].append(max(h.get("execution_time", 0.0) for h in hist) / 1e3)
 
-    def paired(a, b):
+    def paired(a, b, t=t):
         return statistics.median([x / y for x, y in zip(t[a], t[b], strict=True)])
 
     result = {"benchmark": "review177_loop", "date": time.strftime("%Y-%m-%d %H:%M"), "machine": machine(),
               "commit": git_rev(), "variant": args.variant, "res": args.res, "rounds": args.rounds,
-              "samples": samples, "times_s": t,
+              "samples": samples, "times_s": t, "kernel_times_s": kt,
               "time_over_now": {v: paired(v, "now") for v in args.versions},
+              "kernel_time_over_now": {v: paired(v, "now", kt) for v in args.versions},
               "time_per_sample_over_now": {v: paired(v, "now") * base / samples[v] for v in args.versions},
               "image_equal_to_now": {v: bool(np.array_equal(images[v], images["now"])) for v in args.versions},
               "image_max_diff_to_now": {v: float(np.abs(images[v] - images["now"]).max()) for v in args.versions}}
     for v in args.versions:
-        print(f"{v:20s} time/now {result['time_over_now'][v]:.3f}  "
+        print(f"{v:20s} time/now {result['time_over_now'][v]:.3f} (kernel {result['kernel_time_over_now'][v]:.3f})  "
               f"per sample {result['time_per_sample_over_now'][v]:.3f}"
               f"  samples {samples[v] / 1e6:.2f} M  image equal {result['image_equal_to_now'][v]}"
               f" (max diff {result['image_max_diff_to_now'][v]:.2e})")
