@@ -4,9 +4,11 @@ Counted in the throughput render's march loop (LLVM 19 -O3, ``benchmarks/kernel_
 "review177"): with the read-ahead on, each sample computed its segment's bounds twice (once for its own length,
 once, an iteration earlier, for the read-ahead's point), the linear TF guarded against v = +-inf, which a lookup of
 a finite grid never gives, and the optical depth clipped an opacity the TF had just clipped and clamped a depth no
-opacity reaches. ``rcq.march.march.LEAN`` (on) carries the read-ahead's length and uses the TF's finite-value form
+opacity reaches, and its logarithm handled zeros, infinities and NaN that its argument never is.
+``rcq.march.march.LEAN`` (on) carries the read-ahead's length and uses the TF's finite-value form
 (:meth:`rcq.optics.transfer.LinearTF.eval` ``finite=True``) and :func:`rcq.optics.opacity.neg_log1m`
-``clipped=True``: 438 -> 420 instructions a sample there, the same bits.
+``clipped=True`` (with :func:`rcq.optics.opacity.log_normal`): 438 -> 403 instructions a sample there, the same
+bits.
 """
 
 from __future__ import annotations
@@ -68,8 +70,9 @@ def _grid(rng, shape=(9, 14, 12)):
 def test_lean_loop_changes_no_pixel_and_no_sample(rng, monkeypatch, options):
     """A user renders with any option set; the lean loop (review177) gives the image and every ray's sample count
     of the loop before it bit for bit. Before, the post-classified unshaded loop computed each segment's bounds twice
-    and guarded and clipped what the TF had already made finite and clipped (the throughput loop: 438
-    instructions); now those go (420), so its kernel is another, smaller one (fewer operations); where the march does
+    and guarded and clipped what the TF had already made finite and clipped, and its logarithm handled arguments it
+    never gets (the throughput loop: 438 instructions); now those go (403), so its kernel is another, smaller one
+    (fewer operations); where the march does
     not read ahead (shaded, pre-classified) or reads the segment's midpoint (single scattering's source) the kernel is
     the same."""
     import rcq.march.march as march
@@ -102,25 +105,39 @@ def test_lean_loop_changes_no_pixel_and_no_sample(rng, monkeypatch, options):
 
 
 def test_neg_log1m_clipped_is_the_same_bits():
-    """``neg_log1m(a, clipped=True)`` (no clip, no TAU_MAX clamp) for an opacity already clipped: the same float32
-    bits as ``neg_log1m(a)`` at the hard values (0, the smallest normal, the series' switch 1/16 and its neighbours,
-    1/2, the last float below 1, 1, NaN) and at 20000 clipped random ones, and 87.5 at most below 1 (the guard's
-    -ln 1e-38 = 87.4982), so the dropped clamp at TAU_MAX = 1e6 never acted. Before review177 there was no such form:
-    the march clipped the TF's opacity twice."""
+    """``neg_log1m(a, clipped=True)`` (no clip, no TAU_MAX clamp, ``log_normal`` for ``dr.log``) for an opacity
+    already in [0, 1]: the same float32 bits as ``neg_log1m(a)`` at the hard values (0, the smallest normal, the
+    series' switch 1/16 and its neighbours, 1/2, the last float below 1, 1) and at 20000 clipped random ones; at
+    most 16.7 below 1 (-ln 2^-24), so the dropped clamp at TAU_MAX = 1e6 never acted. Before review177 there was no
+    such form: the march clipped the TF's opacity twice and took every special case of the logarithm."""
     from rcq.optics.opacity import TAU_MAX, neg_log1m
 
     f32 = np.float32
     hard = [0.0, 2.0**-126, 1e-30, np.nextafter(f32(1 / 16), f32(0)), 1 / 16, np.nextafter(f32(1 / 16), f32(1)),
-            0.5, np.nextafter(f32(1), f32(0)), 1.0, np.nan]
+            0.5, np.nextafter(f32(1), f32(0)), 1.0]
     rand = np.random.default_rng(177).uniform(-0.2, 1.2, 20000).clip(0.0, 1.0)
     a_np = np.concatenate([np.array(hard, dtype=np.float32), rand.astype(np.float32)])
     a = mi.Float(a_np)
     full, lean = np.array(neg_log1m(a)), np.array(neg_log1m(a, clipped=True))
     np.testing.assert_array_equal(full.view(np.uint32), lean.view(np.uint32))
-    below_one = a_np < 1.0
-    assert lean[below_one].max() <= 87.5 < TAU_MAX
+    assert lean[a_np < 1.0].max() <= 16.7 < TAU_MAX
     assert lean[a_np == 1.0][0] == np.float32(TAU_MAX)
-    assert np.isfinite(lean[np.isnan(a_np)]).all()  # (a NaN takes the guard's 1e-38: -ln 1e-38)
+
+
+def test_log_normal_is_dr_log_for_normal_floats():
+    """``log_normal`` (Dr.Jit 1.5's Cephes logarithm without its special cases) equals ``dr.log`` bit for bit on
+    every kind of positive normal float32: the smallest normal, 2^-24 (the march's smallest 1 - a below a = 1), the
+    fold's edge 1/sqrt(2) and its float neighbours, 1/2, 1 and its neighbour, the largest float, and 200000 random
+    bit patterns across every exponent."""
+    from rcq.optics.opacity import log_normal
+
+    f32 = np.float32
+    edge = f32(0.7071067811865476)
+    hard = [2.0**-126, 2.0**-24, np.nextafter(edge, f32(0)), edge, np.nextafter(edge, f32(1)), 0.5, 1.0,
+            np.nextafter(f32(1), f32(0)), np.finfo(np.float32).max]
+    bits = np.random.default_rng(19).integers(0x00800000, 0x7F800000, 200000, dtype=np.uint32)
+    x = mi.Float(np.concatenate([np.array(hard, dtype=np.float32), bits.view(np.float32)]))
+    np.testing.assert_array_equal(np.array(dr.log(x)).view(np.uint32), np.array(log_normal(x)).view(np.uint32))
 
 
 def test_tf_finite_form_is_the_same_bits():

@@ -44,6 +44,35 @@ EXPM1_SWITCH = 0.0625
 TAU_MAX = 1.0e6
 
 
+def log_normal(x):
+    r"""``dr.log(x)`` for positive normal finite float32 x, bit for bit: Dr.Jit 1.5's own Cephes polynomial
+    (``include/drjit/math.h``: ``frexp``, the :math:`1/\sqrt 2` fold, Estrin's scheme of its nine coefficients,
+    the two-part :math:`\ln 2`), the same operations in the same order, without the special cases that only zeros,
+    denormals, negatives, infinities and NaN take (``frexp``'s normal test and its selects, the results -inf and
+    inf, the NaN mask): 13 fewer instructions per call in the march's loop (review177). Any other x gives an
+    unspecified finite value."""
+    F = type(x)
+    I = dr.int32_array_t(F)  # noqa: E741
+    xi = dr.reinterpret_array(I, x)
+    e = F(((xi & 0x7F800000) >> 23) - 0x7F)  # (an arithmetic shift of a positive exponent field)
+    xm = dr.reinterpret_array(F, (xi & ~0x7F800000) | 0x3F000000)  # the mantissa in [1/2, 1)
+    ge = xm >= 0.7071067811865476
+    e = dr.select(ge, e + 1.0, e)
+    xm = xm + (dr.select(ge, 0.0, xm) - 1.0)
+    c = [3.3333331174e-1, -2.4999993993e-1, 2.0000714765e-1, -1.6668057665e-1, 1.4249322787e-1,
+         -1.2420140846e-1, 1.1676998740e-1, -1.1514610310e-1, 7.0376836292e-2]
+    x2 = xm * xm
+    x4 = x2 * x2
+    x8 = x4 * x4
+    p = [dr.fma(xm, c[2 * i + 1], c[2 * i]) for i in range(4)]
+    q = [dr.fma(x2, p[1], p[0]), dr.fma(x2, p[3], p[2])]
+    y = dr.fma(x8, c[8], dr.fma(x4, q[1], q[0]))
+    y = y * (xm * x2)
+    y = dr.fma(e, -2.121944400546905827679e-4, y)
+    r = xm + dr.fma(-0.5, x2, y)
+    return dr.fma(e, 0.693359375, r)
+
+
 def neg_log1m(a, clipped: bool = False):
     r"""Optical depth of an opacity: :math:`-\ln(1-a)` for a in [0, 1].
 
@@ -59,11 +88,12 @@ def neg_log1m(a, clipped: bool = False):
     The clip and the two guards are :mod:`rcq.optics.clamp`'s (Dr.Jit's bits for every non-NaN a; the
     bounds are not zeros of the sign that could differ).
 
-    ``clipped``: the caller's a is already clipped to [0, 1] (or NaN) by :func:`~rcq.optics.clamp.clip_of`, a
-    linear TF's opacity (review177). The clip is then the identity and is left out, and so is the clamp of tau
-    at ``TAU_MAX``, which no a reaches: the series is below 0.07 and the logarithm at most
-    :math:`-\ln 10^{-38} = 87.5` (a NaN a takes the logarithm's branch, of the guard's 1e-38: 87.5 too). The
-    same bits for every a.
+    ``clipped``: the caller's a is already in [0, 1], never NaN: a linear TF's opacity of a finite value, which
+    :func:`~rcq.optics.clamp.clip_of` clipped (review177). The clip is then the identity and is left out; so is
+    the clamp of tau at ``TAU_MAX``, which no a reaches (the series is below 0.07, the logarithm of
+    :math:`1 - a \ge 2^{-24}` at most 16.7), and the logarithm is :func:`log_normal`, ``dr.log`` without the
+    special cases that no argument here takes. The same bits for every a in [0, 1] (a = 1 is ``TAU_MAX`` either
+    way; a NaN, which the caller rules out, would give a finite depth instead of 87.5).
     """
     if not clipped:
         a = clip_of(a, 0.0, 1.0)
@@ -75,7 +105,7 @@ def neg_log1m(a, clipped: bool = False):
     p = dr.fma(a, p, 1.0 / 2.0)
     p = dr.fma(a, p, 1.0)
     series = a * p
-    direct = -dr.log(max_of(1.0 - a, 1e-38))
+    direct = -(log_normal if clipped else dr.log)(max_of(1.0 - a, 1e-38))
     tau = dr.select(a < LOG1P_SWITCH, series, direct)
     # a = 1 is opaque at any step: TAU_MAX, not -log(1e-38) = 87.5, which
     # divided by f = 64 would leave a fully opaque voxel 25 % transparent.
