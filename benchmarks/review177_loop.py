@@ -11,7 +11,8 @@ Versions named ``probe_*`` change the image (they measure a part's cost, nothing
 
 * ``no_counter``: ``count_samples`` off (the per-ray sample counter, which throughput.py keeps on);
 * ``before``: ``rcq.march.march.LEAN`` off, the loop as before review177 (the segment's bounds computed again
-  beside the read-ahead's, the TF's infinity guard, the optical depth's second clip and ``TAU_MAX`` clamp);
+  beside the read-ahead's, the TF's infinity guard, the optical depth's second clip and ``TAU_MAX`` clamp, the
+  logarithm's special cases);
 * ``probe_no_readahead``: ``READ_AHEAD`` off (the same image, one iteration's latency exposed);
 * ``probe_no_tf``: the TF replaced by colour v, opacity v / 4;
 * ``probe_no_log``: :math:`\\tau = \\alpha r` for :math:`-\\ln(1-\\alpha) r`;

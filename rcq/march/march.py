@@ -300,8 +300,10 @@ READ_AHEAD = True
 
 #: (review177) where the march reads ahead, carry the next segment's length from the read-ahead's bounds instead of
 #: computing the segment's bounds again, and classify the value with the TF's finite-value form
-#: (``classify.from_finite_value``: no infinity guard, no second clip of the opacity): the same bits with fewer
-#: instructions per sample (False: the loop as before, for A/B runs and tests)
+#: (``classify.from_finite_value``: no infinity guard; its clipped opacity's depth by
+#: ``neg_log1m(alpha, clipped=True)``: no second clip, no special cases in the logarithm): the same bits with fewer
+#: instructions per sample, 438 -> 403 in the throughput loop (BENCHMARKS.md, "review177"; False: the loop as
+#: before, for A/B runs and tests)
 LEAN = True
 
 
