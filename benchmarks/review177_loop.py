@@ -60,13 +60,13 @@ def patches(version, renderer):
     elif version == "probe_no_readahead":
         setattr_(march, "READ_AHEAD", False)
     elif version == "probe_no_tf":
-        def finish(v, x_sel, c_sel, s_sel):
+        def finish(v, x_sel, c_sel, s_sel, finite=False):
             z = mi.Float(0.0)
             return mi.Color3f(v, v, v), 0.25 * v, mi.Color3f(z, z, z), z
         setattr_(LinearTF, "_finish", staticmethod(finish))
-        setattr_(LinearTF, "eval_with_slopes", lambda self, v: finish(v, None, None, None))
+        setattr_(LinearTF, "eval_with_slopes", lambda self, v, finite=False: finish(v, None, None, None))
     elif version == "probe_no_log":
-        setattr_(march, "neg_log1m", lambda a: a)
+        setattr_(march, "neg_log1m", lambda a, clipped=False: a)
     elif version == "probe_no_kahan":
         def plain(s, err, x, zero=None):
             return s + x, err
