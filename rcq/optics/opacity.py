@@ -50,8 +50,12 @@ def log_normal(x):
     the two-part :math:`\ln 2`), the same operations in the same order, without the special cases that only zeros,
     denormals, negatives, infinities and NaN take (``frexp``'s normal test and its selects, the results -inf and
     inf, the NaN mask): 13 fewer instructions per call in the march's loop (review177). Any other x gives an
-    unspecified finite value."""
+    unspecified finite value. On the GPU backends ``dr.log`` itself is returned: there Dr.Jit takes the hardware's
+    ``lg2`` times ln 2 (``src/extra/math.cpp``, ``jit_var_log``), which has no special cases to leave out, so the
+    kernel is the one before, bit for bit."""
     F = type(x)
+    if dr.backend_v(F) != dr.JitBackend.LLVM:
+        return dr.log(x)
     I = dr.int32_array_t(F)  # noqa: E741
     xi = dr.reinterpret_array(I, x)
     e = F(((xi & 0x7F800000) >> 23) - 0x7F)  # (an arithmetic shift of a positive exponent field)
