@@ -149,6 +149,10 @@ def main(argv=None) -> int:
 
     import rcq.march.march as march
 
+    # (review177) the versions below replace the TF's eval and the optical depth of the loop before the lean one,
+    # whose calls (eval(v, finite=True), neg_log1m(alpha, clipped=True)) they do not take: that loop is measured
+    march.LEAN = False
+
     originals = (fl.FloatFrontToBack.init, fl.FloatFrontToBack.step, march.neg_log1m)
 
     def use(version):

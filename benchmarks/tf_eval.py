@@ -148,6 +148,10 @@ def main(argv=None) -> int:
         return mi.Color3f(*(dr.fma(c2[j], 1e-30, c[j]) for j in range(3))), dr.fma(a2, 1e-30, a)
 
     import rcq.march.march as march
+
+    # (review177) the versions below replace the TF's eval and the optical depth of the loop before the lean one,
+    # whose calls (eval(v, finite=True), neg_log1m(alpha, clipped=True)) they do not take: that loop is measured
+    march.LEAN = False
     import rcq.optics.opacity as opacity
 
     def lean_depth(a, clip=False):
