@@ -682,7 +682,8 @@ def test_tf_by_cells_is_used_and_a_wrong_slope_or_carry_is_detected(rng, monkeyp
     grad(True)
     assert seen, "the TF case did not take the replay by cells"
     real = LinearTF.eval_with_slopes
-    monkeypatch.setattr(LinearTF, "eval_with_slopes", lambda self, v: (*real(self, v)[:3], 0.5 * real(self, v)[3]))
+    monkeypatch.setattr(LinearTF, "eval_with_slopes",  # (finite: the primal march's read-ahead form, review177)
+                        lambda self, v, finite=False: (*real(self, v, finite)[:3], 0.5 * real(self, v, finite)[3]))
     assert np.abs(grad(True) - ad).max() > 1e-2 * np.abs(ad).max()
     monkeypatch.setattr(LinearTF, "eval_with_slopes", real)
     real_carry = A.Replay._carry
