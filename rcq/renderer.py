@@ -44,7 +44,7 @@ import numpy as np
 from rcq import backend
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
-from rcq.march.adjoint import CellMarks, CellSlots, Replay, block_bricks, opaque_bricks
+from rcq.march.adjoint import CellMarks, CellSlots, DeviceSlots, Replay, block_bricks, opaque_bricks
 from rcq.march.adjoint_tf import (
     PreAdjoint,
     TFAdjoint,
@@ -106,7 +106,7 @@ from rcq.volume.grid import (
     warn_undrawn_shapes,
 )
 from rcq.volume.lookup import PAD, DataLookup, fold_padding
-from rcq.volume.packed import CellBricks, TensorCells, TensorLookup
+from rcq.volume.packed import CellBricks, PackedLookup, TensorCells, TensorLookup
 from rcq.volume.preintegrate import make_table, table_range
 
 
@@ -2289,9 +2289,11 @@ class VolumeRenderer:
             # (review109; before, counted first: a walk read back before the pass)
             guess_one = (one_pass and pieces is None and self.guess_pieces and self.guess_one_pass
                          and tf_inputs is not None and tf_inputs <= set(TF_ARRAYS))
-            spare = sampler.clone() if guess_one and sampler is not None else sampler
+            # (and where the compacted flush may take slots formed on the device, DeviceSlots: replayed again with the
+            # marks read back where they held too few)
+            spare = sampler.clone() if (guess_one or marks is not None) and sampler is not None else sampler
 
-            def replay_pass(plan, sampler):
+            def replay_pass(plan, sampler, exact=False):
                 """The replay (its adjoints' sums, the plan it marched, the classified grid pre-classified)."""
                 replay = Replay(dC if colour else None, dT, getattr(acc, "C", None), getattr(acc, "C_err", None),
                                 T, drop_rest=drop_rest)
@@ -2306,7 +2308,7 @@ class VolumeRenderer:
                         and set(inputs) == {"sigma_t.data"} \
                         and plan.grid.wrap == "clamp" and plan.grid.filter == "trilinear":
                     slots = self._cell_slots(plan, attached, marks, rays * self.options.samples_per_voxel
-                                             * max(plan.grid.resolution))
+                                             * max(plan.grid.resolution), deferred=not exact)
                 tf_cells = tf_cells and (self.tf_by_cells or slots is not None)
                 rgba = None
                 if tf_inputs is not None and plan.opts.order == "pre":  # the classified grid's, by cells
@@ -2353,6 +2355,10 @@ class VolumeRenderer:
             self._piece_checks = [] if guess_one else None
             try:
                 replay, replay_plan, attached, rgba = replay_pass(plan, sampler)
+                if replay.slots_overflow:  # (DeviceSlots with fewer slots than bricks marked: the marks read back)
+                    replay, replay_plan, attached, rgba = replay_pass(plan, spare, exact=True)
+                elif isinstance(getattr(replay, "_slots", None), DeviceSlots):  # (its count now known)
+                    self._capacity_kept[2] = self._capacity(replay._slots.count)
                 if self._piece_checks:  # (a medium in a shape walked: its count scheduled with the pass)
                     dr.eval(replay.tf.grad)  # the pass's kernel, the count with it
                     if not self.pieces_as_guessed():
@@ -2559,24 +2565,32 @@ class VolumeRenderer:
             return None, None
         brick = self.cell_brick or 4
         marks = CellMarks(grid.resolution, brick, brick - 1)
+        marks.lookup = grid.lookup  # the values this render reads (the replay's, compact_render_reads)
         return dataclasses.replace(plan, marks=marks), marks
 
-    def _cell_slots(self, plan, attached, marks, samples: float):
+    def _cell_slots(self, plan, attached, marks, samples: float, deferred: bool = True):
         """The replay's :class:`~rcq.march.adjoint.CellSlots`: the bricks the render's ``marks`` name with a cell in a
         block the gradient plan's skip flags call non-empty (:func:`~rcq.march.adjoint.block_bricks`, kept with the
         flags), the cells read from the scene's tensor in place (:class:`~rcq.volume.packed.TensorCells`: nothing
         gathered, a grid with new data costs nothing) or from the plan's padded copy (its bricks gathered); None
-        where there are no marks or the array does not fit or pay."""
+        where there are no marks or the array does not fit or pay. ``deferred`` (with :attr:`compact_deferred`): where
+        this grid's gradients before kept a capacity, :class:`~rcq.march.adjoint.DeviceSlots` of it (no read-back
+        here; the replay checks the marks after it is traced), else the marks read back here."""
         if marks is None:
             return None
-        if type(attached) is TensorLookup and attached.wrap == "clamp" and tuple(attached.res) == marks.res:
+        render = getattr(marks, "lookup", None)
+        if (self.compact_render_reads and type(attached) is TensorLookup and type(render) is PackedLookup
+                and render.format == "float32" and render.wrap == "clamp" and render.filter == "trilinear"
+                and tuple(render.res) == marks.res):
+            bricks = TensorCells(render, marks.brick, marks.origin)
+        elif type(attached) is TensorLookup and attached.wrap == "clamp" and tuple(attached.res) == marks.res:
             bricks = TensorCells(TensorLookup.of(dr.detach(attached.array), attached.res, attached.wrap), marks.brick,
                                  marks.origin)
         elif type(attached) is DataLookup and attached.format == "float32" and tuple(attached.res) == marks.res:
             bricks = CellBricks(attached.detached(), marks.brick, origin=marks.origin)
         else:
             return None
-        used = np.array(marks.flags).reshape(tuple(bricks.nb[::-1])) != 0  # (a read-back: the render's kernel first)
+        allowed = np.ones(tuple(bricks.nb[::-1]), bool)
         skipper = plan.skipper
         if skipper is not None and skipper.skips:
             kept = getattr(self, "_blocks_kept", None)
@@ -2584,7 +2598,7 @@ class VolumeRenderer:
                 empty = np.array(skipper.flags, dtype=np.float32).reshape(tuple(skipper.nb[::-1])) > 0.0
                 kept = self._blocks_kept = (skipper, (marks.brick, marks.origin),
                                             block_bricks(bricks, empty, skipper.k))
-            used &= kept[2]
+            allowed &= kept[2]
         # the bricks that can have an opacity too (a pass over the data, kept per grid and TF: 0.1 to 0.4 s on the MNI
         # scan; a brick it drops holds only zero shares)
         tf = plan.opts.tf
@@ -2593,14 +2607,46 @@ class VolumeRenderer:
             kept = getattr(self, "_opaque_kept", None)
             if kept is None or kept[0]() is not self._grid or kept[1] != key:  # (weakly held, as _compact_grid)
                 kept = self._opaque_kept = (weakref.ref(self._grid), key, opaque_bricks(bricks, self._grid.data, tf))
-            used &= kept[2]
-        slots = CellSlots(bricks, used)
-        return slots if slots.pays(samples) else None
+            allowed &= kept[2]
+        # the capacity kept from this grid's last compacted gradient (its bricks, skip flags and TF alike)
+        key = (marks.brick, marks.origin, id(skipper), np.asarray(getattr(tf, "points", ()), np.float64).tobytes())
+        kept = getattr(self, "_capacity_kept", None)
+        fits = kept is not None and kept[0]() is self._grid and kept[1] == key
+        if deferred and self.compact_deferred and fits:
+            if kept[3] is None or not np.array_equal(kept[3][0], allowed):
+                kept[3] = (allowed, mi.UInt32(allowed.ravel().astype(np.uint32)))
+            slots = DeviceSlots(bricks, marks.flags, allowed, kept[2], allowed_device=kept[3][1])
+        else:
+            used = np.array(marks.flags).reshape(allowed.shape) != 0  # (a read-back: the render's kernel first)
+            slots = CellSlots(bricks, used & allowed)
+        if not slots.pays(samples):
+            return None
+        if not slots.deferred:
+            self._capacity_kept = [weakref.ref(self._grid), key, self._capacity(slots.count),
+                                   None if not fits else kept[3]]
+        return slots
+
+    @staticmethod
+    def _capacity(count: int) -> int:
+        """The next gradient's :class:`~rcq.march.adjoint.DeviceSlots` capacity after one of ``count`` slots: a
+        sixteenth more (a ray's bricks change little from one gradient of a grid to the next; more marked than that:
+        replayed again, the capacity then set from those)."""
+        return count + max(16, count // 16)
 
     #: :meth:`_cell_slots` leaves out the bricks that cannot have an opacity (:func:`rcq.march.adjoint.opaque_bricks`):
     #: the compacted array 9,525 instead of 12,921 bricks on the MNI scan, the gradient 0.85 instead of 0.97 of AD's
     #: (BENCHMARKS.md, "review160"); False: the skip blocks' bricks only
     compact_opaque = True
+    #: the compacted flush's replay reads its cells' values from the lookup the render of these rays read (the
+    #: forward's :class:`~rcq.volume.packed.PackedLookup`, float32 bricks of 8^3: the same bits, fewer cache lines
+    #: and pages per sample than the (Z, Y, X) tensor's rows; review176); False: the scene's tensor in place
+    compact_render_reads = True
+    #: the compacted flush's slots formed on the device from the render's marks (:class:`rcq.march.adjoint.
+    #: DeviceSlots`), the compacted array as large as this grid's last such gradient's slots and a sixteenth, so that
+    #: the replay is traced while the render's kernel runs (the marks read back after it: replayed again with
+    #: :class:`~rcq.march.adjoint.CellSlots` of them where they held more bricks; review176); False: the marks read
+    #: back first (review160), the host idle until the render's kernel is done
+    compact_deferred = True
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
     by_cells = True

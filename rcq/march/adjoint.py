@@ -138,6 +138,9 @@ class Replay:
         self._offsets = None
         #: the linear TF's explicit adjoint (:class:`rcq.march.adjoint_tf.TFAdjoint`), else None
         self.tf = None
+        #: :class:`DeviceSlots` that held fewer slots than the render marked bricks: this replay's shares are
+        #: incomplete and :attr:`cells` is none of them (the caller replays again)
+        self.slots_overflow = False
 
     def by_cells(self, lookup, packed: bool | None = None, samples: float = 0.0, brick: int | None = None,
                  slots: "CellSlots | None" = None) -> "Replay":
@@ -242,6 +245,10 @@ class Replay:
         if not each:
             self._flush(state.base, state.g, state.base != NO_CELL)
         if self._slots is not None:
+            if self._slots.deferred and not self._slots.resolve():  # (marked past the capacity: replayed again)
+                self.slots_overflow = True
+                self.cells = mi.Float(0.0)
+                return state if each else state.inner
             self.cells = compact_corner_sums(self._packed, self._slots)
         elif self._bricks is not None:
             self.cells = self._bricks.corner_sums(self._packed)
@@ -512,6 +519,9 @@ class CellSlots:
 
     NONE = 0xFFFFFFFF
 
+    #: whether :meth:`resolve` is still to come (:class:`DeviceSlots`)
+    deferred = False
+
     def __init__(self, bricks: CellBricks, used: np.ndarray):
         """``used``: (nbz, nby, nbx) bool, the bricks (in ``bricks``' order, x fastest) that get a slot."""
         self.bricks = bricks
@@ -520,6 +530,12 @@ class CellSlots:
         slot = np.full(used.size, self.NONE, np.uint32)
         slot[used.ravel()] = np.arange(self.count, dtype=np.uint32)
         self.table = mi.UInt32(slot)
+        self._finish(used)
+        dr.eval(self.table, self.out_bricks)
+
+    def _finish(self, used):
+        """:attr:`out_bricks`, :attr:`B3`, :attr:`places` and :attr:`fraction` from ``used`` (with :attr:`count`)."""
+        bricks = self.bricks
         out = used.copy()
         for axis in range(3):  # one brick up along each axis, in turn (all 8 shifts in the end)
             shifted = np.zeros_like(out)
@@ -532,7 +548,6 @@ class CellSlots:
         self.places = self.count * self.B3
         #: the fraction of the bricks that get a slot
         self.fraction = self.count / used.size
-        dr.eval(self.table, self.out_bricks)
 
     def pays(self, samples: float) -> bool:
         """Whether the compacted array (one copy per :func:`expand_copies`) fits :data:`PACKED_BUDGET` and about
@@ -545,6 +560,55 @@ class CellSlots:
         places, plus its place within the brick), and ``active`` where its brick has a slot."""
         slot = dr.gather(mi.UInt32, self.table, place >> (3 * self.bricks.shift), active)
         return slot * self.B3 + (place & (self.B3 - 1)), active & (slot != self.NONE)
+
+
+class DeviceSlots(CellSlots):
+    r""":class:`CellSlots` whose table is formed on the device from the render's marks (review176): no read-back
+    before the replay is traced, so its tracing overlaps the render's kernel (before, :class:`CellSlots` was built
+    from the marks read back, which waited for that kernel with the host idle).
+
+    A brick gets slot :math:`\sum_{b' < b} u_{b'}` (an exclusive prefix sum, ``dr.prefix_sum``: the order
+    :class:`CellSlots` gives them) where it is marked (``flags``, :attr:`CellMarks.flags`) and ``allowed`` (the
+    skip blocks' and opaque bricks, host bool), and that slot is under ``capacity`` (slots; the caller's, from this
+    grid's gradients before); the compacted array holds ``capacity`` slots. :meth:`resolve` (after the replay is
+    traced, before its shares are summed) reads the marks back and says whether every marked brick got a slot:
+    where more were marked than ``capacity`` the replay dropped the shares of the bricks past it, and the caller
+    replays again with :class:`CellSlots` of the marks (:attr:`count` then the bricks marked)."""
+
+    deferred = True
+
+    def __init__(self, bricks: CellBricks, flags, allowed: np.ndarray, capacity: int, allowed_device=None):
+        self.bricks, self.flags, self.capacity = bricks, flags, int(capacity)
+        self.allowed = np.asarray(allowed, dtype=bool).reshape(tuple(bricks.nb[::-1]))
+        if allowed_device is None:
+            allowed_device = mi.UInt32(self.allowed.ravel().astype(np.uint32))
+        used = dr.select((flags != 0) & (allowed_device != 0), mi.UInt32(1), mi.UInt32(0))
+        slot = dr.prefix_sum(used)
+        self.table = dr.select((used != 0) & (slot < self.capacity), slot, mi.UInt32(self.NONE))
+        self.B3 = bricks.brick**3
+        self.places = self.capacity * self.B3
+        self.count = None  # (known at resolve)
+        self.out_bricks = None
+        dr.schedule(self.table)
+
+    def pays(self, samples: float) -> bool:
+        """:meth:`CellSlots.pays` of the array as allocated (``capacity`` slots)."""
+        floats = 8 * self.places * expand_copies()
+        return self.capacity > 0 and 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
+
+    def resolve(self) -> bool:
+        """The marks read back (the render's kernel done): :attr:`count`, :attr:`out_bricks` and :attr:`fraction`
+        as :class:`CellSlots` has them; False where more bricks were marked than the capacity holds (the replay's
+        shares of those past it were dropped)."""
+        used = (np.array(self.flags).reshape(self.allowed.shape) != 0) & self.allowed
+        self.count = int(used.sum())
+        if self.count > self.capacity:
+            return False
+        self.deferred = False
+        self._finish(used)
+        self.places = self.capacity * self.B3  # (the array as allocated)
+        dr.eval(self.out_bricks)
+        return True
 
 
 def block_bricks(bricks: CellBricks, empty: np.ndarray, k: int) -> np.ndarray:

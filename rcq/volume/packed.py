@@ -377,7 +377,9 @@ class TensorCells(CellBricks):
     nothing here. :meth:`cell` gives ``(v, place, w)`` as :meth:`CellBricks.cell` does: v is :class:`TensorLookup`'s
     (the padded lookup's bits, as the rows' and the bricks' values), the weights and the place those of
     :func:`~rcq.volume.lookup.clamped_cell`'s cell, the same bits. The packed corner array is the caller's
-    (:class:`rcq.march.adjoint.CellSlots`: only the bricks that get a slot); :meth:`corner_sums` is not offered."""
+    (:class:`rcq.march.adjoint.CellSlots`: only the bricks that get a slot); :meth:`corner_sums` is not offered.
+    ``tensor`` may be the render's own :class:`PackedLookup` instead (its float32 bricks, the same values:
+    ``VolumeRenderer.compact_render_reads``, review176): only its reads (``_voxels``) are taken."""
 
     def __init__(self, tensor: TensorLookup, brick: int = 4, origin: int = 0):
         if tensor.wrap != "clamp" or tensor.filter != "trilinear":

@@ -1,0 +1,154 @@
+r"""review176 (issue 17, goal 3): TF mode's compacted data gradient, its reads and its slots.
+
+A user differentiates a TF-mode image (post-classified by a linear TF, unshaded) with respect to the grid's data,
+several times on one grid (``mi.render(scene, params)`` then ``dr.backward``; ``benchmarks/grad_cost_scan.py``'s
+"mni post none: grid data", the MNI scan at 256^2: 3.27 to 3.45 forward renders idle in session 21, over goal 3).
+review160's compacted packet flush took two things from the render it follows that it could take more cheaply:
+
+- **its values**: the replay read each sample's eight corners from the scene's (Z, Y, X) tensor, rows of 197 floats
+  and slices 183 KB apart, while the render of the same samples read them from its own float32 bricks of 8^3 voxels
+  (:class:`rcq.volume.packed.PackedLookup`). Now (``VolumeRenderer.compact_render_reads``) the replay reads that
+  render's bricks (the render's lookup kept with its marks): the same values bit for bit, the replay's kernel 0.85 to
+  0.90 of the tensor's in the loaded runs of BENCHMARKS.md "review176";
+- **its slots**: the backward read the render's marks back before tracing the replay, so the host waited for the
+  render's kernel and the cores waited for the replay's tracing. Now (``VolumeRenderer.compact_deferred``), from a
+  grid's third gradient on, the slot table is formed on the device (:class:`rcq.march.adjoint.DeviceSlots`: an
+  exclusive prefix sum of the marked and allowed bricks, as :class:`~rcq.march.adjoint.CellSlots` numbers them) with
+  the array as large as the last gradient's slots and a sixteenth; the marks are read back after the replay is
+  traced, and where they name more bricks than that the replay is run again with the slots of the marks read back
+  (nothing dropped).
+
+Each change leaves the gradient as it was: on one thread bit for bit (the same terms in the same order), tested here
+against the code before (the switches off); the code before is itself tested against AD and against review150's
+rows within derived bounds (tests/test_review160.py).
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import rcq.march.adjoint as adjoint
+from rcq.march.adjoint import Replay
+from rcq.volume.packed import PackedLookup
+from tests.test_review160 import DATA, _scene
+
+
+@pytest.fixture
+def weights():
+    return np.random.default_rng(9).uniform(0.2, 1.0, (32, 32, 3)).astype(np.float32)
+
+
+def _gradients(weights, monkeypatch, n: int = 3, **settings):
+    """The data gradients of ``n`` successive gradients of one scene (the renderer's ``settings`` set), each as a
+    float64 array, and the slots each replay by cells was given (None: not compact)."""
+    scene = _scene()
+    R = scene.integrator().renderer
+    for k, v in settings.items():
+        assert hasattr(R, k)
+        setattr(R, k, v)
+    seen = []
+    real = Replay.by_cells
+    monkeypatch.setattr(Replay, "by_cells", lambda self, *a, **k: seen.append(k.get("slots")) or real(self, *a, **k))
+    params = mi.traverse(scene)
+    dr.enable_grad(params[DATA])
+    params.update()
+    out, slots = [], []
+    for _ in range(n):
+        seen.clear()
+        img = mi.render(scene, params, seed=1)
+        dr.backward(dr.sum(img * mi.TensorXf(weights), axis=None))
+        out.append(np.array(dr.grad(params[DATA]), np.float64).ravel())
+        dr.set_grad(params[DATA], 0.0)
+        slots.append(list(seen))
+    monkeypatch.setattr(Replay, "by_cells", real)
+    return out, slots, R
+
+
+def test_the_replay_reads_the_renders_bricks_and_gets_the_same_gradient(one_thread, weights, monkeypatch):
+    """The user's second gradient of a grid (the compacted flush): its replay reads the values from the very lookup
+    the render read (a :class:`PackedLookup`, the forward's float32 bricks), not from the tensor; its gradient equals
+    the tensor reads' (``compact_render_reads`` off, the code before) bit for bit on one thread. Can fail: a
+    PackedLookup of data 0.1 % larger in the render's place gives another gradient (so the comparison sees the values
+    the replay reads)."""
+    new, s_new, _ = _gradients(weights, monkeypatch, n=2, compact_deferred=False)
+    old, s_old, _ = _gradients(weights, monkeypatch, n=2, compact_deferred=False, compact_render_reads=False)
+    slots = s_new[1][-1]
+    assert slots is not None and s_old[1][-1] is not None, "the compacted flush was not taken"
+    assert type(slots.bricks.tensor) is PackedLookup
+    assert type(s_old[1][-1].bricks.tensor) is not PackedLookup
+    assert np.abs(old[1]).max() > 1e-4 and np.count_nonzero(old[1]) > 500
+    assert np.array_equal(new[1], old[1])
+
+    from rcq.volume.packed import TensorCells
+
+    real_cell = TensorCells.cell  # the can-fail: the values the replay reads from the render's bricks, off by 0.1 %
+
+    def cell_scaled(self, p):
+        v, place, w = real_cell(self, p)
+        return v * 1.001 if type(self.tensor) is PackedLookup else v, place, w
+
+    monkeypatch.setattr(TensorCells, "cell", cell_scaled)
+    wrong, _, _ = _gradients(weights, monkeypatch, n=2, compact_deferred=False)
+    monkeypatch.setattr(TensorCells, "cell", real_cell)
+    assert np.abs(wrong[1] - old[1]).max() > 1e-3 * np.abs(old[1]).max()
+
+
+def test_slots_formed_on_the_device_are_the_read_back_slots(one_thread, weights, monkeypatch):
+    """The user's third gradient of a grid takes :class:`~rcq.march.adjoint.DeviceSlots` (the capacity from the
+    second): every brick the render marked got the slot the marks read back give it (the tables equal where a slot
+    is given), the array holds the count and a sixteenth (at least 16 more), and the gradient equals the read-back
+    slots' (``compact_deferred`` off) bit for bit on one thread; the second gradient read the marks back."""
+    new, s_new, _ = _gradients(weights, monkeypatch, n=3)
+    old, s_old, _ = _gradients(weights, monkeypatch, n=3, compact_deferred=False)
+    second, third = s_new[1][-1], s_new[2][-1]
+    assert type(second) is adjoint.CellSlots and type(s_old[2][-1]) is adjoint.CellSlots
+    assert type(third) is adjoint.DeviceSlots and not third.deferred, "the third gradient did not take device slots"
+    exact = s_old[2][-1]
+    assert third.count == exact.count > 0
+    assert third.capacity == exact.count + max(16, exact.count // 16)
+    assert np.array_equal(np.array(third.table), np.array(exact.table))
+    assert np.array_equal(np.array(third.out_bricks), np.array(exact.out_bricks))
+    assert np.abs(old[2]).max() > 1e-4
+    assert np.array_equal(new[2], old[2])
+    assert np.array_equal(new[1], old[1])
+
+
+def test_too_few_slots_replay_again_with_the_marks(one_thread, weights, monkeypatch):
+    """Where the render marks more bricks than the kept capacity holds (here the capacity forced to a quarter of the
+    count: the camera moved, or new bricks came into view), the backward runs the replay again with the slots of the
+    marks read back: the gradient is the read-back slots' bit for bit (nothing dropped; the sampler's state the
+    same), and the next capacity is set from them. Can fail: that check left out (the overflow ignored), the
+    gradient loses the shares of the bricks past the capacity."""
+    old, _, _ = _gradients(weights, monkeypatch, n=3, compact_deferred=False)
+    from rcq.renderer import VolumeRenderer
+
+    count = {}
+    real_cap = VolumeRenderer._capacity
+
+    def small(c):
+        count["n"] = c
+        return max(1, c // 4)
+
+    monkeypatch.setattr(VolumeRenderer, "_capacity", staticmethod(small))
+    new, slots, R = _gradients(weights, monkeypatch, n=3)
+    kinds = [type(s) for s in slots[2]]
+    assert kinds == [adjoint.DeviceSlots, adjoint.CellSlots], kinds  # (the device slots overflowed: replayed)
+    assert slots[2][0].count > slots[2][0].capacity
+    assert np.array_equal(new[2], old[2])
+    assert R._capacity_kept[2] == max(1, count["n"] // 4)
+
+    def overflow_ignored(self):
+        used = (np.array(self.flags).reshape(self.allowed.shape) != 0) & self.allowed
+        self.count, self.deferred = int(used.sum()), False
+        self._finish(used)
+        self.places = self.capacity * self.B3
+        dr.eval(self.out_bricks)
+        return True
+
+    monkeypatch.setattr(adjoint.DeviceSlots, "resolve", overflow_ignored)
+    wrong, _, _ = _gradients(weights, monkeypatch, n=3)
+    monkeypatch.setattr(VolumeRenderer, "_capacity", real_cap)
+    assert np.abs(wrong[2] - old[2]).max() > 1e-2 * np.abs(old[2]).max()
