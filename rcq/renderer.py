@@ -44,7 +44,15 @@ import numpy as np
 from rcq import backend
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import block_rates
-from rcq.march.adjoint import CellMarks, CellSlots, DeviceSlots, Replay, block_bricks, opaque_bricks
+from rcq.march.adjoint import (
+    CellMarks,
+    CellSlots,
+    DeviceSlots,
+    Replay,
+    block_bricks,
+    clear_kept_gradient,
+    opaque_bricks,
+)
 from rcq.march.adjoint_tf import (
     PreAdjoint,
     TFAdjoint,
@@ -2343,6 +2351,10 @@ class VolumeRenderer:
                     samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
                     if slots is not None:
                         replay.by_cells(slots.bricks, slots=slots)
+                        if self.compact_keep_gradient:  # (the tensor's gradient array written again, not new)
+                            replay.kept_gradient = self.__dict__.setdefault("_compact_gradient", {})
+                            # (cleared now: its kernel launched before the replay is traced)
+                            clear_kept_gradient(replay.kept_gradient, plan.grid.resolution)
                     else:
                         replay.by_cells(rows, packed=self.packed_cells, samples=samples, brick=self.cell_brick)
                     plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=replay.cell_lookup))
@@ -2647,6 +2659,10 @@ class VolumeRenderer:
     #: :class:`~rcq.march.adjoint.CellSlots` of them where they held more bricks; review176); False: the marks read
     #: back first (review160), the host idle until the render's kernel is done
     compact_deferred = True
+    #: the compacted flush writes the tensor's gradient into the array of its last gradient, the last one's places
+    #: cleared (:func:`rcq.march.adjoint.compact_corner_sums`' ``kept``: 35 MB not cleared per gradient on the MNI
+    #: scan; copied on write where the user or AD still holds it; review176); False: a new array of zeros each time
+    compact_keep_gradient = True
 
     #: physical absorption's replay by cells (:meth:`rcq.march.adjoint.Replay.by_cells`); False: through AD
     by_cells = True

@@ -152,3 +152,83 @@ def test_too_few_slots_replay_again_with_the_marks(one_thread, weights, monkeypa
     wrong, _, _ = _gradients(weights, monkeypatch, n=3)
     monkeypatch.setattr(VolumeRenderer, "_capacity", real_cap)
     assert np.abs(wrong[2] - old[2]).max() > 1e-2 * np.abs(old[2]).max()
+
+
+def _rows(weights, lower: bool):
+    """``weights`` with the image's lower half (``lower``) or upper half zeroed: another set of voxels gets a
+    gradient."""
+    w = weights.copy()
+    if lower:
+        w[16:] = 0.0
+    else:
+        w[:16] = 0.0
+    return w
+
+
+def test_the_kept_gradient_array_holds_only_this_gradient(one_thread, weights, monkeypatch):
+    """A user's successive compacted gradients of one grid, each of another loss (the image's upper half weighted,
+    then the lower, then the whole: other voxels get a gradient each time), with the tensor's gradient written into
+    the last one's array (``compact_keep_gradient``, its last places cleared, no 35 MB memset): each equals the new
+    array's (the switch off) bit for bit on one thread. The user's gradient held from the step before
+    (``g = dr.grad(params[DATA])`` kept) keeps its values (Dr.Jit copies the array before writing), and two
+    backward passes without a reset between them add up as before. Can fail: the clearing of the last places left
+    out, the lower half's gradient keeps the upper half's entries."""
+    losses = [_rows(weights, True), _rows(weights, False), weights, _rows(weights, True)]
+
+    def run(keep: bool, held: bool = False, accumulate: bool = False):
+        scene = _scene()
+        R = scene.integrator().renderer
+        R.compact_keep_gradient = keep
+        params = mi.traverse(scene)
+        dr.enable_grad(params[DATA])
+        params.update()
+        out, kept = [], []
+        for i, w in enumerate(losses):
+            img = mi.render(scene, params, seed=1)
+            dr.backward(dr.sum(img * mi.TensorXf(w), axis=None))
+            if accumulate and i == 2:  # (a second backward pass of the same image's loss, the gradient not reset)
+                img = mi.render(scene, params, seed=1)
+                dr.backward(dr.sum(img * mi.TensorXf(w), axis=None))
+            g = dr.grad(params[DATA])
+            out.append(np.array(g, np.float64).ravel())
+            if held:
+                kept.append((g, out[-1].copy()))
+            dr.set_grad(params[DATA], 0.0)
+        return out, kept, R
+
+    old, _, _ = run(False)
+    new, kept, R = run(True, held=True)
+    assert "out" in R._compact_gradient, "the kept array was not used"
+    assert all(np.abs(o).max() > 1e-4 for o in old)
+    assert np.count_nonzero((old[0] != 0) & (old[1] == 0)) > 50  # (voxels that lose their gradient)
+    for a, b in zip(new, old, strict=True):
+        assert np.array_equal(a, b)
+    for g, values in kept:  # the user's held gradients: their own values still
+        assert np.array_equal(np.array(g, np.float64).ravel(), values)
+    acc_new, _, _ = run(True, accumulate=True)
+    acc_old, _, _ = run(False, accumulate=True)
+    assert np.array_equal(acc_new[2], acc_old[2]) and np.array_equal(acc_new[3], old[3])
+    assert np.abs(acc_new[2] - 2.0 * old[2]).max() <= 1e-6 * np.abs(old[2]).max()
+
+    real = adjoint._place_voxels
+    state = {}
+
+    def no_clearing(slots, coords):
+        idx, inside, interior = real(slots, coords)
+        if slots is state["R"]._compact_gradient.get("slots"):  # (the last call's places: the clearing)
+            inside = inside & False
+        return idx, inside, interior
+
+    scene = _scene()
+    R = state["R"] = scene.integrator().renderer
+    monkeypatch.setattr(adjoint, "_place_voxels", no_clearing)
+    params = mi.traverse(scene)
+    dr.enable_grad(params[DATA])
+    params.update()
+    wrong = []
+    for w in losses:
+        img = mi.render(scene, params, seed=1)
+        dr.backward(dr.sum(img * mi.TensorXf(w), axis=None))
+        wrong.append(np.array(dr.grad(params[DATA]), np.float64).ravel())
+        dr.set_grad(params[DATA], 0.0)
+    assert np.abs(wrong[3] - old[3]).max() > 1e-2 * np.abs(old[3]).max()

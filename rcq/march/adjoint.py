@@ -141,6 +141,8 @@ class Replay:
         #: :class:`DeviceSlots` that held fewer slots than the render marked bricks: this replay's shares are
         #: incomplete and :attr:`cells` is none of them (the caller replays again)
         self.slots_overflow = False
+        #: with slots: :func:`compact_corner_sums`' ``kept`` (the caller's, from one gradient to the next), or None
+        self.kept_gradient = None
 
     def by_cells(self, lookup, packed: bool | None = None, samples: float = 0.0, brick: int | None = None,
                  slots: "CellSlots | None" = None) -> "Replay":
@@ -249,7 +251,7 @@ class Replay:
                 self.slots_overflow = True
                 self.cells = mi.Float(0.0)
                 return state if each else state.inner
-            self.cells = compact_corner_sums(self._packed, self._slots)
+            self.cells = compact_corner_sums(self._packed, self._slots, self.kept_gradient)
         elif self._bricks is not None:
             self.cells = self._bricks.corner_sums(self._packed)
         elif self._packed is not None:
@@ -676,22 +678,65 @@ def opaque_bricks(bricks: CellBricks, data: np.ndarray, tf) -> np.ndarray:
     return tf.max_alpha_over(mn - margin, mx + margin) > 0.0
 
 
-def compact_corner_sums(packed, slots: CellSlots):
+def _place_coords(slots: CellSlots):
+    """The places of :attr:`CellSlots.out_bricks`, a lane each: their coordinates c = X - LO per axis (x, y, z)."""
+    br = slots.bricks
+    B, s, B3, nb, o = br.brick, br.shift, slots.B3, br.nb, br.origin
+    j = dr.arange(mi.UInt32, dr.width(slots.out_bricks) * B3)
+    b = dr.gather(mi.UInt32, slots.out_bricks, j >> (3 * s))
+    loc = j & (B3 - 1)
+    # (wrapping below the origin: far above every grid, refused below)
+    return ((b % nb[0]) * B + (loc & (B - 1)) - o, ((b // nb[0]) % nb[1]) * B + ((loc >> s) & (B - 1)) - o,
+            (b // (nb[0] * nb[1])) * B + (loc >> (2 * s)) - o)
+
+
+def _place_voxels(slots: CellSlots, coords):
+    """``(idx, inside, interior)`` of the places at ``coords``: the (Z, Y, X) index of the voxel each copies, whether
+    it is a place a corner takes, and whether it is that voxel's only place (an interior voxel's)."""
+    inside, interior = mi.Bool(True), mi.Bool(True)
+    vox = []
+    for a, c in enumerate(coords):
+        n = int(slots.bricks.res[a])
+        inside &= c <= n + 2  # a place a corner takes (X <= N + PAD + 1; not one below the origin)
+        interior &= (c >= 2) & (c <= n - 1)  # voxel c - 1 in [1, N - 2]: no other place copies it
+        vox.append(mi.UInt32(dr.clip(mi.Int32(c) - 1, 0, n - 1)))  # X - PAD = c - 1, clipped
+    X, Y, _ = (int(n) for n in slots.bricks.res)
+    return (vox[2] * Y + vox[1]) * X + vox[0], inside, interior
+
+
+def clear_kept_gradient(kept: dict | None, res):
+    """The array :func:`compact_corner_sums` returned last (``kept``) with that call's places cleared, evaluated (a
+    kernel of its own, before any new store), or None where there is none for a grid of ``res``. Idempotent: the
+    cleared array is kept without its places, and a second call returns it as it is."""
+    last = None if kept is None else kept.get("slots")
+    X, Y, Z = (int(n) for n in res)
+    if kept is None or kept.get("out") is None or dr.width(kept["out"]) != X * Y * Z:
+        return None
+    out = kept["out"]
+    if last is not None:
+        was, was_inside, _ = _place_voxels(last, _place_coords(last))
+        dr.scatter(out, 0.0, was, was_inside)  # (every nonzero entry lies at one of the last call's places)
+        dr.eval(out)
+        kept.update(out=out, slots=None)
+    return out
+
+
+def compact_corner_sums(packed, slots: CellSlots, kept: dict | None = None):
     r"""The scene's (Z, Y, X) tensor's gradient from the compacted packed array (:class:`CellSlots`): per place
     of :attr:`CellSlots.out_bricks` (a voxel at padded coordinates X = c + LO), the sum over the corners k of the
     shares of the cell whose corner k it is, in :func:`corner_sums`' order and with
     :meth:`~rcq.volume.packed.CellBricks.corner_sums`' rule for which cells exist, the cells without a slot
     reading 0; then scatter-added to the voxel the padded place copies, :math:`\mathrm{clip}(X - PAD, 0, N - 1)`
     per axis (the edge padding's adjoint, :func:`rcq.volume.lookup.fold_padding`'s map: the border places add to
-    the border voxel). No padded grid's gradient and no fold over it: only the slots' neighbourhood is visited."""
+    the border voxel). No padded grid's gradient and no fold over it: only the slots' neighbourhood is visited.
+
+    ``kept`` (a dict, the caller's, kept from one gradient to the next; review176): the tensor's gradient is written
+    into the array the last call returned (``kept["out"]``), its last places cleared first (a kernel of their own:
+    the slots' neighbourhood, not the whole tensor), instead of into a new array of zeros (a memset of the whole
+    tensor, 35 MB on the MNI scan). Where anything else still holds that array (the user's gradient kept, AD's
+    gradient not reset) Dr.Jit copies it before writing (a scatter's copy on write): the values held stay theirs."""
     br = slots.bricks
-    B, s, B3, nb, o = br.brick, br.shift, slots.B3, br.nb, br.origin
-    j = dr.arange(mi.UInt32, dr.width(slots.out_bricks) * B3)
-    b = dr.gather(mi.UInt32, slots.out_bricks, j >> (3 * s))
-    loc = j & (B3 - 1)
-    # the places' coordinates c = X - LO (wrapping below the origin: far above every grid, refused below)
-    coords = ((b % nb[0]) * B + (loc & (B - 1)) - o, ((b // nb[0]) % nb[1]) * B + ((loc >> s) & (B - 1)) - o,
-              (b // (nb[0] * nb[1])) * B + (loc >> (2 * s)) - o)
+    coords = _place_coords(slots)
     axes = []
     for a, c in enumerate(coords):
         top = br.res[a] + PAD
@@ -707,19 +752,16 @@ def compact_corner_sums(packed, slots: CellSlots):
         idx, ok = slots.compact(tx + ty + tz, vx & vy & vz)
         total += dr.gather(mi.Float, packed, idx * 8 + k, ok)
     X, Y, Z = (int(n) for n in br.res)
-    inside, interior = mi.Bool(True), mi.Bool(True)
-    vox = []
-    for a, c in enumerate(coords):
-        n = int(br.res[a])
-        inside &= c <= n + 2  # a place a corner takes (X <= N + PAD + 1; not one below the origin)
-        interior &= (c >= 2) & (c <= n - 1)  # voxel c - 1 in [1, N - 2]: no other place copies it
-        vox.append(mi.UInt32(dr.clip(mi.Int32(c) - 1, 0, n - 1)))  # X - PAD = c - 1, clipped
-    out = dr.zeros(mi.Float, X * Y * Z)
-    idx = (vox[2] * Y + vox[1]) * X + vox[0]
+    idx, inside, interior = _place_voxels(slots, coords)
+    out = clear_kept_gradient(kept, br.res)
+    if out is None:
+        out = dr.zeros(mi.Float, X * Y * Z)
     # an interior voxel's one place stores its sum; a border voxel's (2 or 3 places per axis) add up, atomically in
     # place (Local: not Expand, which Dr.Jit's Auto picks on the CPU below a million entries, whose per-thread copies
     # summed back over the target lost the plain stores beside them on two threads: measured, tests/test_review160.py)
     dr.scatter(out, total, idx, inside & interior)
     dr.scatter_reduce(dr.ReduceOp.Add, out, total, idx, inside & ~interior & (total != 0.0),
                       mode=dr.ReduceMode.Local)
+    if kept is not None:
+        kept.update(out=out, slots=slots)
     return out
