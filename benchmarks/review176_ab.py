@@ -4,8 +4,9 @@
 1 spp, the grid data's gradient through ``mi.render(scene, params)`` + ``dr.backward``), in one process: a forward
 render and the gradient under each variant, each variant on its own copy of the scene (its renderer's settings
 ``ATTR=VALUE`` set on that copy alone, so the caches a setting keys, the marks' bricks, stay warm), alternated
-``--repeats`` times after a warm-up (two gradients each: a grid's first goes through AD), the order rotated each
-repeat. A variant is ``NAME`` or ``NAME:ATTR=VALUE,ATTR=VALUE`` (values Python literals); ``base`` twice (``base``
+``--repeats`` times after a warm-up (three gradients each: a grid's first goes through AD, its second reads the
+marks back), the order rotated each repeat. A variant is ``NAME`` or ``NAME:ATTR=VALUE,ATTR=VALUE`` (values Python literals; ``module.NAME=VALUE`` a
+module's global, set around each of the variant's calls); ``base`` twice (``base``
 and ``base2``) gives the A/A spread. Printed and saved: medians (ms), each gradient's paired ratio to the forward
 render (the median of each repeat's gradient over the forward timed beside it), CPU-time ratios, each variant's
 paired ratio to the first variant's, the gradients' largest difference relative to the largest entry, and with
@@ -24,6 +25,31 @@ import time
 from common import add_variant, gradient_timers, save_rows
 
 
+def module_settings(settings: dict) -> dict:
+    """The settings named ``module.NAME`` (a module global, e.g. ``rcq.march.march.MARK_AHEAD``): set around each of
+    the variant's calls (its kernels are traced at each call), not on the renderer."""
+    return {k: v for k, v in settings.items() if "." in k}
+
+
+def with_globals(fn, settings: dict):
+    import importlib
+
+    if not settings:
+        return fn
+    targets = [(importlib.import_module(k.rsplit(".", 1)[0]), k.rsplit(".", 1)[1], v) for k, v in settings.items()]
+
+    def run(*a, **kw):
+        before = [(m, n, getattr(m, n)) for m, n, _ in targets]
+        for m, n, v in targets:
+            setattr(m, n, v)
+        try:
+            return fn(*a, **kw)
+        finally:
+            for m, n, v in before:
+                setattr(m, n, v)
+    return run
+
+
 def load(res: int, settings: dict):
     import mitsuba as mi
 
@@ -34,6 +60,8 @@ def load(res: int, settings: dict):
     scene = load_scene(rcq.scenes.path("mni.xml"), res=str(res), shading="none")
     renderer = scene.integrator().renderer
     for k, v in settings.items():
+        if "." in k:
+            continue
         if not hasattr(renderer, k):
             raise SystemExit(f"review176_ab: the renderer has no setting {k!r}")
         setattr(renderer, k, v)
@@ -87,9 +115,11 @@ def main(argv=None) -> int:
     for name, settings in specs:
         scene, key = load(args.res, settings)
         fwd, grad = gradient_timers(scene, [key])
+        grad = with_globals(grad, module_settings(settings))
         forward = forward or fwd
         grad()
         grads[name] = grad(arrays=True)[0]  # (from the grid's second gradient on: the compact flush)
+        grad()  # (the third: DeviceSlots, compact_deferred)
         fns.append((name, grad))
     fns.insert(0, ("forward", forward))
     forward()

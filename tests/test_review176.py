@@ -232,3 +232,49 @@ def test_the_kept_gradient_array_holds_only_this_gradient(one_thread, weights, m
         wrong.append(np.array(dr.grad(params[DATA]), np.float64).ravel())
         dr.set_grad(params[DATA], 0.0)
     assert np.abs(wrong[3] - old[3]).max() > 1e-2 * np.abs(old[3]).max()
+
+
+def test_the_render_marks_the_same_bricks_where_it_reads_ahead(one_thread, weights, monkeypatch):
+    """The gradient's render marks each visit's brick where it reads the visit's value ahead (``MARK_AHEAD``: the
+    cell's coordinates computed once for the read and the mark, the brick's index carried to the visit): the marks
+    are those of each sample's own point (the switch off, review160's marks) bit for bit, none more (the brick of
+    a ray's point past its last visit is not stored), and the gradient the same on one thread. Can fail: the
+    carried index never moved on from the first visit's gives other marks."""
+    import rcq.march.march as march
+
+    def marks_and_gradient():
+        seen = []
+        real = adjoint.CellMarks.__init__
+
+        def keep(self, *a, **k):
+            real(self, *a, **k)
+            seen.append(self)
+
+        monkeypatch.setattr(adjoint.CellMarks, "__init__", keep)
+        out, _, _ = _gradients(weights, monkeypatch, n=2, compact_deferred=False)
+        monkeypatch.setattr(adjoint.CellMarks, "__init__", real)
+        assert seen, "no render marked its bricks"
+        return np.array(seen[-1].flags), out[1]
+
+    flags_new, g_new = marks_and_gradient()
+    monkeypatch.setattr(march, "MARK_AHEAD", False)
+    flags_old, g_old = marks_and_gradient()
+    monkeypatch.setattr(march, "MARK_AHEAD", True)
+    assert flags_old.sum() > 20 and (flags_old == 0).sum() > 20
+    assert np.array_equal(flags_new, flags_old)
+    assert np.array_equal(g_new, g_old)
+
+    real_index = adjoint.CellMarks.index
+    state = {}
+
+    def first_only(self, p):  # every visit stores the first visit's brick (the carried index never moved on)
+        if state.get("first") is None:
+            state["first"] = real_index(self, p)
+        return state["first"]
+
+    monkeypatch.setattr(adjoint.CellMarks, "index", first_only)
+    try:
+        flags_wrong, _ = marks_and_gradient()
+    finally:
+        monkeypatch.setattr(adjoint.CellMarks, "index", real_index)
+    assert not np.array_equal(flags_wrong, flags_old)

@@ -497,6 +497,10 @@ class CellMarks:
         self.flags = dr.zeros(mi.UInt32, self.nb[0] * self.nb[1] * self.nb[2])
 
     def mark(self, p, active):
+        self.store(self.index(p), active)
+
+    def index(self, p):
+        """The brick (its index in :attr:`flags`) of the cell of the point ``p``."""
         idx = mi.UInt32(0)
         stride = 1
         for axis in range(3):
@@ -504,6 +508,10 @@ class CellMarks:
             q = mi.UInt32(x0 + float(1 + self.origin))  # c + origin, c = x0 + 1 in [0, N + 1]
             idx += (q >> self.shift) * stride
             stride *= self.nb[axis]
+        return idx
+
+    def store(self, idx, active):
+        """Marks the bricks ``idx`` (:meth:`index`) where ``active``."""
         dr.scatter(self.flags, mi.UInt32(1), idx, active)
 
 

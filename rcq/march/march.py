@@ -295,6 +295,10 @@ def _next_visit(i, lazy, active, gap_from, gap_to, advance, jump):
     return i, lazy
 
 
+#: a gradient's render marks its cells' bricks at the points it reads ahead (review176); False: at each sample's own
+#: point (the code before, review160), its cell computed a second time
+MARK_AHEAD = True
+
 #: read each segment's value one iteration ahead where the classification allows (tests switch it off)
 READ_AHEAD = True
 
@@ -385,16 +389,30 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
     v_ahead = mi.Float(0.0)
+    # The marks (a gradient's render, CellMarks) of the points read ahead, where the march reads ahead: each visit's
+    # point is marked where its value is read, whose cell (clamped_cell's, the same expression of the same point)
+    # Dr.Jit's value numbering then computes once for both (review176); the first visit's before the loop
+    # point is marked where its value is read (its brick's index carried to the visit, one UInt32 of loop state), whose
+    # cell (clamped_cell's, the same expression of the same point) Dr.Jit's value numbering then computes once for
+    # both (review176)
+    mark_ahead = mark is not None and ahead and MARK_AHEAD
+    mark_index, mark_store = (plan.marks.index, plan.marks.store) if mark_ahead else (None, None)
+    marked = mi.UInt32(0)
     if ahead:
         s, e = segments.bounds(n - 1.0 - i if reverse else i, t0, t1, dt, n, offset)
-        v_ahead = lookup.eval(a + b * (0.5 * (s + e)))[0]
+        p_first = a + b * (0.5 * (s + e))
+        v_ahead = lookup.eval(p_first)[0]
+        if mark_ahead:
+            marked = mark_index(p_first)
     loop_mode = plan.loop_mode
     while dr.hint(active, label="rcq_march", mode=loop_mode):
         j = n - 1.0 - i if reverse else i
         s, e = segments.bounds(j, t0, t1, dt, n, offset)
         length = e - s
         t_mid = 0.5 * (s + e)
-        if mark is not None:  # (the replay's cell is that of this very point: lookup.cell(a + b * t_mid))
+        if mark_ahead:  # (this visit's point's brick, found where its value was read ahead)
+            mark_store(marked, active)
+        elif mark is not None:  # (the replay's cell is that of this very point: lookup.cell(a + b * t_mid))
             mark(a + b * t_mid, active)
         v = v_ahead
         i_next = i
@@ -402,7 +420,10 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             # the next visit's counter, as the loop's end would step it (and then takes it from here)
             i_next, lazy = _next_visit(i, lazy, active, gap_from, gap_to, advance, jump)
             s_next, e_next = segments.bounds(n - 1.0 - i_next if reverse else i_next, t0, t1, dt, n, offset)
-            v_ahead = lookup.eval(a + b * (0.5 * (s_next + e_next)))[0]
+            p_next = a + b * (0.5 * (s_next + e_next))
+            v_ahead = lookup.eval(p_next)[0]
+            if mark_ahead:  # (the next visit's point: t_mid's bits there, as the replay takes it)
+                marked = mark_index(p_next)
         # a segment shorter than the step (the sample_alpha's rule): the pre-integrated one's depth is then
         # the table's depth scaled (PreintegrationTable.partial_depth)
         partial = None if table_depth is None else ~((j + 1.0 < n) & ((j > 0.0) | (offset == 0.0)))
