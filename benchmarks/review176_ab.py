@@ -9,8 +9,9 @@ marks back), the order rotated each repeat. A variant is ``NAME`` or ``NAME:ATTR
 literals; ``module.NAME=VALUE`` a module's global, set around each of the variant's gradients: the forward render is
 the first variant's scene with the modules as they are); ``base`` twice (``base`` and ``base2``) gives the A/A spread.
 Printed and saved: medians (ms), each gradient's paired ratio to the forward render (the median of each repeat's
-gradient over the forward timed beside it), CPU-time ratios, each variant's paired ratio to the first variant's, the gradients' largest difference relative to the largest entry, and with
-``--kernels`` Dr.Jit's kernel history (a separate alternated pass: each kernel kind's median, ms).
+gradient over the forward timed beside it), CPU-time ratios, each variant's paired ratio to the first variant's,
+the gradients' largest difference relative to the largest entry, and with ``--kernels`` Dr.Jit's kernel history
+(a separate alternated pass: each kernel kind's median, ms).
 
     python benchmarks/review176_ab.py [--res 256] [--repeats 9] [--kernels] base base2 brick2:cell_brick=2
 """
