@@ -2351,8 +2351,12 @@ class VolumeRenderer:
                     samples = rays * self.options.samples_per_voxel * max(plan.grid.resolution)
                     if slots is not None:
                         replay.by_cells(slots.bricks, slots=slots)
-                        if self.compact_keep_gradient:  # (the tensor's gradient array written again, not new)
-                            replay.kept_gradient = self.__dict__.setdefault("_compact_gradient", {})
+                        if self.compact_keep_gradient and self._grid is not None:  # (the gradient's array again)
+                            kept = self.__dict__.setdefault("_compact_gradient", {})
+                            if kept.get("grid") is None or kept["grid"]() is not self._grid:  # (another grid: let go)
+                                kept.clear()
+                                kept["grid"] = weakref.ref(self._grid)
+                            replay.kept_gradient = kept
                             # (cleared now: its kernel launched before the replay is traced)
                             clear_kept_gradient(replay.kept_gradient, plan.grid.resolution)
                     else:
@@ -2633,7 +2637,7 @@ class VolumeRenderer:
             slots = CellSlots(bricks, used & allowed)
         if not slots.pays(samples):
             return None
-        if not slots.deferred:
+        if not slots.deferred and self._grid is not None:
             self._capacity_kept = [weakref.ref(self._grid), key, self._capacity(slots.count),
                                    None if not fits else kept[3]]
         return slots

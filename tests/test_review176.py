@@ -199,6 +199,11 @@ def test_the_kept_gradient_array_holds_only_this_gradient(one_thread, weights, m
     old, _, _ = run(False)
     new, kept, R = run(True, held=True)
     assert "out" in R._compact_gradient, "the kept array was not used"
+    # (what is kept between gradients: the array and its places' geometry, not the slots' lookup of the grid's bricks)
+    from rcq.volume.packed import CellBricks
+
+    kept_slots = R._compact_gradient["slots"]
+    assert not isinstance(kept_slots.bricks, CellBricks) and not hasattr(kept_slots.bricks, "tensor")
     assert all(np.abs(o).max() > 1e-4 for o in old)
     assert np.count_nonzero((old[0] != 0) & (old[1] == 0)) > 50  # (voxels that lose their gradient)
     for a, b in zip(new, old, strict=True):

@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import drjit as dr
 import mitsuba as mi
@@ -770,6 +771,9 @@ def compact_corner_sums(packed, slots: CellSlots, kept: dict | None = None):
     dr.scatter(out, total, idx, inside & interior)
     dr.scatter_reduce(dr.ReduceOp.Add, out, total, idx, inside & ~interior & (total != 0.0),
                       mode=dr.ReduceMode.Local)
-    if kept is not None:
-        kept.update(out=out, slots=slots)
+    if kept is not None:  # (the places' geometry alone: not the slots' lookup, its bricks, nor their tables)
+        br = slots.bricks
+        geometry = SimpleNamespace(brick=br.brick, shift=br.shift, nb=tuple(br.nb), origin=br.origin,
+                                   res=tuple(br.res))
+        kept.update(out=out, slots=SimpleNamespace(bricks=geometry, B3=slots.B3, out_bricks=slots.out_bricks))
     return out
