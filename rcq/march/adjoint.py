@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import drjit as dr
 import mitsuba as mi
@@ -138,6 +139,11 @@ class Replay:
         self._offsets = None
         #: the linear TF's explicit adjoint (:class:`rcq.march.adjoint_tf.TFAdjoint`), else None
         self.tf = None
+        #: :class:`DeviceSlots` that held fewer slots than the render marked bricks: this replay's shares are
+        #: incomplete and :attr:`cells` is none of them (the caller replays again)
+        self.slots_overflow = False
+        #: with slots: :func:`compact_corner_sums`' ``kept`` (the caller's, from one gradient to the next), or None
+        self.kept_gradient = None
 
     def by_cells(self, lookup, packed: bool | None = None, samples: float = 0.0, brick: int | None = None,
                  slots: "CellSlots | None" = None) -> "Replay":
@@ -242,7 +248,11 @@ class Replay:
         if not each:
             self._flush(state.base, state.g, state.base != NO_CELL)
         if self._slots is not None:
-            self.cells = compact_corner_sums(self._packed, self._slots)
+            if self._slots.deferred and not self._slots.resolve():  # (marked past the capacity: replayed again)
+                self.slots_overflow = True
+                self.cells = mi.Float(0.0)
+                return state if each else state.inner
+            self.cells = compact_corner_sums(self._packed, self._slots, self.kept_gradient)
         elif self._bricks is not None:
             self.cells = self._bricks.corner_sums(self._packed)
         elif self._packed is not None:
@@ -488,6 +498,10 @@ class CellMarks:
         self.flags = dr.zeros(mi.UInt32, self.nb[0] * self.nb[1] * self.nb[2])
 
     def mark(self, p, active):
+        self.store(self.index(p), active)
+
+    def index(self, p):
+        """The brick (its index in :attr:`flags`) of the cell of the point ``p``."""
         idx = mi.UInt32(0)
         stride = 1
         for axis in range(3):
@@ -495,6 +509,10 @@ class CellMarks:
             q = mi.UInt32(x0 + float(1 + self.origin))  # c + origin, c = x0 + 1 in [0, N + 1]
             idx += (q >> self.shift) * stride
             stride *= self.nb[axis]
+        return idx
+
+    def store(self, idx, active):
+        """Marks the bricks ``idx`` (:meth:`index`) where ``active``."""
         dr.scatter(self.flags, mi.UInt32(1), idx, active)
 
 
@@ -512,6 +530,9 @@ class CellSlots:
 
     NONE = 0xFFFFFFFF
 
+    #: whether :meth:`resolve` is still to come (:class:`DeviceSlots`)
+    deferred = False
+
     def __init__(self, bricks: CellBricks, used: np.ndarray):
         """``used``: (nbz, nby, nbx) bool, the bricks (in ``bricks``' order, x fastest) that get a slot."""
         self.bricks = bricks
@@ -520,6 +541,12 @@ class CellSlots:
         slot = np.full(used.size, self.NONE, np.uint32)
         slot[used.ravel()] = np.arange(self.count, dtype=np.uint32)
         self.table = mi.UInt32(slot)
+        self._finish(used)
+        dr.eval(self.table, self.out_bricks)
+
+    def _finish(self, used):
+        """:attr:`out_bricks`, :attr:`B3`, :attr:`places` and :attr:`fraction` from ``used`` (with :attr:`count`)."""
+        bricks = self.bricks
         out = used.copy()
         for axis in range(3):  # one brick up along each axis, in turn (all 8 shifts in the end)
             shifted = np.zeros_like(out)
@@ -532,7 +559,6 @@ class CellSlots:
         self.places = self.count * self.B3
         #: the fraction of the bricks that get a slot
         self.fraction = self.count / used.size
-        dr.eval(self.table, self.out_bricks)
 
     def pays(self, samples: float) -> bool:
         """Whether the compacted array (one copy per :func:`expand_copies`) fits :data:`PACKED_BUDGET` and about
@@ -545,6 +571,55 @@ class CellSlots:
         places, plus its place within the brick), and ``active`` where its brick has a slot."""
         slot = dr.gather(mi.UInt32, self.table, place >> (3 * self.bricks.shift), active)
         return slot * self.B3 + (place & (self.B3 - 1)), active & (slot != self.NONE)
+
+
+class DeviceSlots(CellSlots):
+    r""":class:`CellSlots` whose table is formed on the device from the render's marks (review176): no read-back
+    before the replay is traced, so its tracing overlaps the render's kernel (before, :class:`CellSlots` was built
+    from the marks read back, which waited for that kernel with the host idle).
+
+    A brick gets slot :math:`\sum_{b' < b} u_{b'}` (an exclusive prefix sum, ``dr.prefix_sum``: the order
+    :class:`CellSlots` gives them) where it is marked (``flags``, :attr:`CellMarks.flags`) and ``allowed`` (the
+    skip blocks' and opaque bricks, host bool), and that slot is under ``capacity`` (slots; the caller's, from this
+    grid's gradients before); the compacted array holds ``capacity`` slots. :meth:`resolve` (after the replay is
+    traced, before its shares are summed) reads the marks back and says whether every marked brick got a slot:
+    where more were marked than ``capacity`` the replay dropped the shares of the bricks past it, and the caller
+    replays again with :class:`CellSlots` of the marks (:attr:`count` then the bricks marked)."""
+
+    deferred = True
+
+    def __init__(self, bricks: CellBricks, flags, allowed: np.ndarray, capacity: int, allowed_device=None):
+        self.bricks, self.flags, self.capacity = bricks, flags, int(capacity)
+        self.allowed = np.asarray(allowed, dtype=bool).reshape(tuple(bricks.nb[::-1]))
+        if allowed_device is None:
+            allowed_device = mi.UInt32(self.allowed.ravel().astype(np.uint32))
+        used = dr.select((flags != 0) & (allowed_device != 0), mi.UInt32(1), mi.UInt32(0))
+        slot = dr.prefix_sum(used)
+        self.table = dr.select((used != 0) & (slot < self.capacity), slot, mi.UInt32(self.NONE))
+        self.B3 = bricks.brick**3
+        self.places = self.capacity * self.B3
+        self.count = None  # (known at resolve)
+        self.out_bricks = None
+        dr.schedule(self.table)
+
+    def pays(self, samples: float) -> bool:
+        """:meth:`CellSlots.pays` of the array as allocated (``capacity`` slots)."""
+        floats = 8 * self.places * expand_copies()
+        return self.capacity > 0 and 4 * floats <= PACKED_BUDGET and samples >= PACKED_SAMPLES_PER_FLOAT * floats
+
+    def resolve(self) -> bool:
+        """The marks read back (the render's kernel done): :attr:`count`, :attr:`out_bricks` and :attr:`fraction`
+        as :class:`CellSlots` has them; False where more bricks were marked than the capacity holds (the replay's
+        shares of those past it were dropped)."""
+        used = (np.array(self.flags).reshape(self.allowed.shape) != 0) & self.allowed
+        self.count = int(used.sum())
+        if self.count > self.capacity:
+            return False
+        self.deferred = False
+        self._finish(used)
+        self.places = self.capacity * self.B3  # (the array as allocated)
+        dr.eval(self.out_bricks)
+        return True
 
 
 def block_bricks(bricks: CellBricks, empty: np.ndarray, k: int) -> np.ndarray:
@@ -612,22 +687,65 @@ def opaque_bricks(bricks: CellBricks, data: np.ndarray, tf) -> np.ndarray:
     return tf.max_alpha_over(mn - margin, mx + margin) > 0.0
 
 
-def compact_corner_sums(packed, slots: CellSlots):
+def _place_coords(slots: CellSlots):
+    """The places of :attr:`CellSlots.out_bricks`, a lane each: their coordinates c = X - LO per axis (x, y, z)."""
+    br = slots.bricks
+    B, s, B3, nb, o = br.brick, br.shift, slots.B3, br.nb, br.origin
+    j = dr.arange(mi.UInt32, dr.width(slots.out_bricks) * B3)
+    b = dr.gather(mi.UInt32, slots.out_bricks, j >> (3 * s))
+    loc = j & (B3 - 1)
+    # (wrapping below the origin: far above every grid, refused below)
+    return ((b % nb[0]) * B + (loc & (B - 1)) - o, ((b // nb[0]) % nb[1]) * B + ((loc >> s) & (B - 1)) - o,
+            (b // (nb[0] * nb[1])) * B + (loc >> (2 * s)) - o)
+
+
+def _place_voxels(slots: CellSlots, coords):
+    """``(idx, inside, interior)`` of the places at ``coords``: the (Z, Y, X) index of the voxel each copies, whether
+    it is a place a corner takes, and whether it is that voxel's only place (an interior voxel's)."""
+    inside, interior = mi.Bool(True), mi.Bool(True)
+    vox = []
+    for a, c in enumerate(coords):
+        n = int(slots.bricks.res[a])
+        inside &= c <= n + 2  # a place a corner takes (X <= N + PAD + 1; not one below the origin)
+        interior &= (c >= 2) & (c <= n - 1)  # voxel c - 1 in [1, N - 2]: no other place copies it
+        vox.append(mi.UInt32(dr.clip(mi.Int32(c) - 1, 0, n - 1)))  # X - PAD = c - 1, clipped
+    X, Y, _ = (int(n) for n in slots.bricks.res)
+    return (vox[2] * Y + vox[1]) * X + vox[0], inside, interior
+
+
+def clear_kept_gradient(kept: dict | None, res):
+    """The array :func:`compact_corner_sums` returned last (``kept``) with that call's places cleared, evaluated (a
+    kernel of its own, before any new store), or None where there is none for a grid of ``res``. Idempotent: the
+    cleared array is kept without its places, and a second call returns it as it is."""
+    last = None if kept is None else kept.get("slots")
+    X, Y, Z = (int(n) for n in res)
+    if kept is None or kept.get("out") is None or dr.width(kept["out"]) != X * Y * Z:
+        return None
+    out = kept["out"]
+    if last is not None:
+        was, was_inside, _ = _place_voxels(last, _place_coords(last))
+        dr.scatter(out, 0.0, was, was_inside)  # (every nonzero entry lies at one of the last call's places)
+        dr.eval(out)
+        kept.update(out=out, slots=None)
+    return out
+
+
+def compact_corner_sums(packed, slots: CellSlots, kept: dict | None = None):
     r"""The scene's (Z, Y, X) tensor's gradient from the compacted packed array (:class:`CellSlots`): per place
     of :attr:`CellSlots.out_bricks` (a voxel at padded coordinates X = c + LO), the sum over the corners k of the
     shares of the cell whose corner k it is, in :func:`corner_sums`' order and with
     :meth:`~rcq.volume.packed.CellBricks.corner_sums`' rule for which cells exist, the cells without a slot
     reading 0; then scatter-added to the voxel the padded place copies, :math:`\mathrm{clip}(X - PAD, 0, N - 1)`
     per axis (the edge padding's adjoint, :func:`rcq.volume.lookup.fold_padding`'s map: the border places add to
-    the border voxel). No padded grid's gradient and no fold over it: only the slots' neighbourhood is visited."""
+    the border voxel). No padded grid's gradient and no fold over it: only the slots' neighbourhood is visited.
+
+    ``kept`` (a dict, the caller's, kept from one gradient to the next; review176): the tensor's gradient is written
+    into the array the last call returned (``kept["out"]``), its last places cleared first (a kernel of their own:
+    the slots' neighbourhood, not the whole tensor), instead of into a new array of zeros (a memset of the whole
+    tensor, 35 MB on the MNI scan). Where anything else still holds that array (the user's gradient kept, AD's
+    gradient not reset) Dr.Jit copies it before writing (a scatter's copy on write): the values held stay theirs."""
     br = slots.bricks
-    B, s, B3, nb, o = br.brick, br.shift, slots.B3, br.nb, br.origin
-    j = dr.arange(mi.UInt32, dr.width(slots.out_bricks) * B3)
-    b = dr.gather(mi.UInt32, slots.out_bricks, j >> (3 * s))
-    loc = j & (B3 - 1)
-    # the places' coordinates c = X - LO (wrapping below the origin: far above every grid, refused below)
-    coords = ((b % nb[0]) * B + (loc & (B - 1)) - o, ((b // nb[0]) % nb[1]) * B + ((loc >> s) & (B - 1)) - o,
-              (b // (nb[0] * nb[1])) * B + (loc >> (2 * s)) - o)
+    coords = _place_coords(slots)
     axes = []
     for a, c in enumerate(coords):
         top = br.res[a] + PAD
@@ -643,19 +761,19 @@ def compact_corner_sums(packed, slots: CellSlots):
         idx, ok = slots.compact(tx + ty + tz, vx & vy & vz)
         total += dr.gather(mi.Float, packed, idx * 8 + k, ok)
     X, Y, Z = (int(n) for n in br.res)
-    inside, interior = mi.Bool(True), mi.Bool(True)
-    vox = []
-    for a, c in enumerate(coords):
-        n = int(br.res[a])
-        inside &= c <= n + 2  # a place a corner takes (X <= N + PAD + 1; not one below the origin)
-        interior &= (c >= 2) & (c <= n - 1)  # voxel c - 1 in [1, N - 2]: no other place copies it
-        vox.append(mi.UInt32(dr.clip(mi.Int32(c) - 1, 0, n - 1)))  # X - PAD = c - 1, clipped
-    out = dr.zeros(mi.Float, X * Y * Z)
-    idx = (vox[2] * Y + vox[1]) * X + vox[0]
+    idx, inside, interior = _place_voxels(slots, coords)
+    out = clear_kept_gradient(kept, br.res)
+    if out is None:
+        out = dr.zeros(mi.Float, X * Y * Z)
     # an interior voxel's one place stores its sum; a border voxel's (2 or 3 places per axis) add up, atomically in
     # place (Local: not Expand, which Dr.Jit's Auto picks on the CPU below a million entries, whose per-thread copies
     # summed back over the target lost the plain stores beside them on two threads: measured, tests/test_review160.py)
     dr.scatter(out, total, idx, inside & interior)
     dr.scatter_reduce(dr.ReduceOp.Add, out, total, idx, inside & ~interior & (total != 0.0),
                       mode=dr.ReduceMode.Local)
+    if kept is not None:  # (the places' geometry alone: not the slots' lookup, its bricks, nor their tables)
+        br = slots.bricks
+        geometry = SimpleNamespace(brick=br.brick, shift=br.shift, nb=tuple(br.nb), origin=br.origin,
+                                   res=tuple(br.res))
+        kept.update(out=out, slots=SimpleNamespace(bricks=geometry, B3=slots.B3, out_bricks=slots.out_bricks))
     return out
