@@ -788,6 +788,13 @@ class RaycastOptions:
             if getattr(o.tf, "needs_gradient", False) or o.shading != "none":
                 raise OptionError("raycast: order='preintegrated' tabulates a 1D TF of the value only: it "
                                   "takes neither a 2D TF (levoy) nor shading")
+        if o.opacity_aov and o.compositing == "back_to_front":
+            # review179: said only when the kernel ran, as "opacity_aov needs compositing='front_to_back'", and from
+            # Python as Dr.Jit's "error while performing a custom differentiable operation. (see above)"
+            raise OptionError("raycast: opacity_aov=true outputs the volume's opacity 1 - T, which "
+                              "compositing='back_to_front' does not keep (it composites the colour alone, from the "
+                              "background forward): set compositing='front_to_back' (the same colour, and the "
+                              "opacity) or opacity_aov=false")
         if o.opacity_unit_distance > 0.0 and (o.tf is None or not o.opacity_correction):
             raise OptionError("raycast: 'opacity_unit_distance' is the length a transfer function's opacities are "
                               "given per; " + ("physical mode (tf='none') has extinction sigma_t per world unit "

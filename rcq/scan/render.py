@@ -193,6 +193,11 @@ def scan_raycast(prep: Prepared, raycast: dict | None) -> dict | None:
     samples, each of a whole voxel's opacity: mean alpha 0.0166 where the scan's step gives 0.0129, +29 %)."""
     from rcq.scan.scene import written_step_ratio
 
+    if raycast and str(raycast.get("compositing", "")).strip() == "back_to_front" and "opacity_aov" not in raycast:
+        # review179: the scene rcq makes for a scan outputs the opacity (opacity_aov=true, for --alpha and an
+        # .exr's A), which back to front does not keep: --raycast compositing=back_to_front was refused as
+        # "opacity_aov needs compositing='front_to_back'", an option the user never set; the colour alone now
+        raycast = dict(raycast, opacity_aov=False)
     if not raycast or str(raycast.get("opacity_correction", "true")).lower() not in ("false", "0"):
         return raycast
     ratio = written_step_ratio(prep.scan)
@@ -230,6 +235,11 @@ def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
 
     check_render_memory(prep.scan)
     raycast = scan_raycast(prep, raycast)
+    if alpha and raycast and str(raycast.get("opacity_aov", "true")).lower() in ("false", "0"):
+        why = ("compositing='back_to_front' keeps no opacity" if str(raycast.get("compositing", "")).strip()
+               == "back_to_front" else "opacity_aov=false leaves it out")
+        raise OptionError(f"--alpha (alpha=True): an alpha channel is the volume's opacity, and {why}: leave "
+                          "compositing at front_to_back and opacity_aov at true, or drop --alpha")
     remove_stale(tempfile.gettempdir())  # the scene and volume a killed render of an earlier rcq left there
     # the image is the same wherever the scan lies; the scene written by rcq scene, loaded without writing it
     scene = load_scene(centred(prep.scan), prep.tf, prep.settings)
