@@ -1081,7 +1081,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")
     r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes; a folder "
                                  "of that name is ./NAME), or a "
-                                 "scan: .nii, .nii.gz, .hdr/.img, .mgz, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, .vtk, "
+                                 "scan: .nii, .nii.gz, .hdr/.img, .mgz, .mnc, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, .vtk, "
                                  ".npy, .vol, a DICOM "
                                  ".dcm or folder, or raw voxels (with --shape and --dtype)")
     r.add_argument("-o", "--output", required=True,
@@ -1110,7 +1110,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_render)
 
     sc = sub.add_parser("scene", help="write the Mitsuba scene around a scan (XML, its data in data/ beside it)")
-    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .hdr/.img, .mgz, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, "
+    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .hdr/.img, .mgz, .mnc, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, "
                                  ".vtk, .npy, .vol, a DICOM .dcm or folder, or raw voxels (--shape, --dtype)")
     sc.add_argument("-o", "--output", required=True, help="output .xml (the data goes to data/<name>.vol beside it)")
     sc.add_argument("--spp", type=_positive, default=None, help="samples per pixel written into the scene (default 1)")

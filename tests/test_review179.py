@@ -84,3 +84,98 @@ def test_opacity_aov_with_back_to_front_is_refused_when_set():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert np.asarray(mi.render(scene, spp=1)).shape == (8, 8, 3)
+
+
+def _minc1(path, stored: np.ndarray, dims, starts, steps, image_range, valid_range) -> str:
+    """A MINC 1 file (netCDF classic) as MINC's tools write one: one ``*space`` dimension variable an axis (its
+    ``start``, the first voxel centre's coordinate, ``step`` and ``direction_cosines``; world frame RAS+ mm),
+    ``image`` stored as signed shorts in the file's dimension order (``dims``, slowest first), rescaled by
+    ``image-min`` and ``image-max`` over ``valid_range``: real = (v - vmin) / (vmax - vmin) (imax - imin) + imin."""
+    from scipy.io import netcdf_file
+
+    f = netcdf_file(str(path), "w", version=1)
+    for name, n in zip(dims, stored.shape):
+        f.createDimension(name, n)
+    axes = {"xspace": (1.0, 0.0, 0.0), "yspace": (0.0, 1.0, 0.0), "zspace": (0.0, 0.0, 1.0)}
+    for k, name in enumerate(("xspace", "yspace", "zspace")):
+        v = f.createVariable(name, "d", ())
+        v.varid, v.vartype, v.spacing, v.alignment, v.units = ("MINC standard variable", "dimension____",
+                                                               "regular__", "centre", "mm")
+        v.step, v.start, v.direction_cosines = float(steps[k]), float(starts[k]), np.array(axes[name])
+    if "time" in dims:
+        t = f.createVariable("time", "d", ())
+        t.varid, t.vartype, t.spacing, t.step, t.start = "MINC standard variable", "dimension____", "regular__", 1.0, 0.0
+    img = f.createVariable("image", "h", tuple(dims))
+    img.signtype, img.valid_range, img.complete = "signed__", np.array(valid_range, dtype=float), "true_"
+    img[:] = stored
+    for name, value in (("image-min", image_range[0]), ("image-max", image_range[1])):
+        f.createVariable(name, "d", ())[...] = value
+    f.close()
+    return str(path)
+
+
+def test_a_minc_file_is_read_placed_and_rescaled(tmp_path):
+    """A neuroimaging user's MINC 1 file (BrainWeb's phantoms and the MNI templates come as .mnc):
+    ``rcq render brain.mnc -o b.png`` or ``rcq.scan.prepare("brain.mnc")``. Before: not a scan at all
+    (``rcq render`` said "scene file 'brain.mnc' is not valid XML: not well-formed (invalid token): line 1,
+    column 3"; ``read_scan`` wanted raw voxels' --shape and --dtype). Now it is read by nibabel, placed by its
+    axes and rescaled by image-min and image-max. The hand computation: 8 x 6 x 4 voxels stored (z, y, x), a
+    marker stored as 500 at x, y, z = (5, 3, 2); real value (500 - 0) / (1000 - 0) (2000 - 0) + 0 = 1000; its
+    centre at start + step * index per axis: x -10 + 1.5 * 5 = -2.5, y 20 - 1.0 * 3 = 17, z 5 + 2.0 * 2 = 9 mm
+    (RAS+, MINC's world frame). The render has the marker in it (the only voxel above 0)."""
+    from rcq.io.readers import is_scan, read_scan
+
+    stored = np.zeros((4, 6, 8), np.int16)
+    stored[2, 3, 5] = 500
+    path = _minc1(tmp_path / "brain.mnc", stored, ("zspace", "yspace", "xspace"), (-10, 20, 5), (1.5, -1.0, 2.0),
+                  (0.0, 2000.0), (0, 1000))
+    assert is_scan(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing to say about a plain file
+        scan = read_scan(path)
+    assert scan.format == "mnc"
+    assert scan.value_range() == (0.0, 1000.0)
+    at = np.argwhere(scan.data == 1000.0)
+    assert len(at) == 1
+    ijk = np.r_[at[0][::-1], 1.0]  # data is (Z, Y, X) in the scan's own index axes
+    np.testing.assert_allclose((scan.affine @ ijk)[:3], [-2.5, 17.0, 9.0], atol=1e-9)
+    np.testing.assert_allclose(sorted(scan.spacing), [1.0, 1.5, 2.0])
+    prep = rs.prepare(path, preset="window:1000,500", res=16)
+    assert np.asarray(rs.render_scan(prep))[..., :3].max() > 0
+
+
+def test_a_4d_minc_file_is_refused_naming_its_axes(tmp_path):
+    """A 4D MINC file (time, z, y, x): nibabel gives its axes in the file's order, time first, with an affine of
+    three of them, so --volume K as a NIfTI's last axis would have sliced x. Refused, naming its sizes in that
+    order and MINC's tool to extract one volume; ``volume`` on a 3D MINC file is refused too."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    path = _minc1(tmp_path / "fmri.mnc", np.zeros((3, 4, 5, 6), np.int16), ("time", "zspace", "yspace", "xspace"),
+                  (0, 0, 0), (1, 1, 1), (0.0, 1.0), (0, 1))
+    for volume in (None, 1):
+        with pytest.raises(SceneError, match=r"4D MINC file \(sizes \(3, 4, 5, 6\).*time first.*mincreshape"):
+            read_scan(path, volume=volume)
+    flat = _minc1(tmp_path / "t1.mnc", np.zeros((4, 5, 6), np.int16), ("zspace", "yspace", "xspace"), (0, 0, 0),
+                  (1, 1, 1), (0.0, 1.0), (0, 1))
+    with pytest.raises(SceneError, match="is 3D: 'volume'"):
+        read_scan(flat, volume=0)
+
+
+def test_a_minc2_file_without_h5py_names_what_reads_it(tmp_path):
+    """A MINC 2 file is HDF5, which nibabel reads through h5py (not one of rcq's dependencies). Before: "scene
+    file 'brain.mnc' is not valid XML ...; it is an HDF5 file: ... save the volume as .npy" (its placement lost).
+    Now: it is named a MINC 2 file, with pip install h5py and MINC's conversions."""
+    pytest.importorskip("nibabel")
+    try:
+        import h5py  # noqa: F401
+        pytest.skip("h5py installed: nibabel reads MINC 2")
+    except ImportError:
+        pass
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    path = tmp_path / "brain.mnc"
+    path.write_bytes(b"\x89HDF\r\n\x1a\n" + bytes(504))
+    with pytest.raises(SceneError, match=r"MINC 2 file \(HDF5\).*pip install h5py.*mincconvert brain\.mnc.*mnc2nii"):
+        read_scan(str(path))

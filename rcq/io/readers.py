@@ -14,6 +14,7 @@ Formats, by extension (a folder is a DICOM series):
                       NIfTI-2 and sheared affines (nibabel)
 ``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI (its ``.img`` or ``.img.gz`` given: the same)
 ``.mgz``, ``.mgh``    FreeSurfer's MGH (nibabel; placed by its vox2ras affine)
+``.mnc``              MINC 1 and 2 (nibabel, MINC 2 through h5py; placed by its affine, RAS+ mm)
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
 ``.vti``              VTK XML image data (:mod:`rcq.io.vtkfile`; VTK's frame taken as LPS)
@@ -76,7 +77,12 @@ DICOM_EXTENSIONS = (".dcm", ".ima")
 RAW_EXTENSIONS = (".raw", ".img", ".bin", ".dat")
 #: FreeSurfer's MGH format (``.mgz`` compressed): nibabel's reader, placed by its vox2ras affine
 MGH_EXTENSIONS = (".mgz", ".mgh")
-SCAN_EXTENSIONS = (SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + MGH_EXTENSIONS + (".npy", ".vol")
+#: MINC (the Montreal Neurological Institute's format: BrainWeb's phantoms, the MNI templates, CIVET): nibabel's reader,
+#: placed by its affine (MINC's world frame is RAS+ mm); MINC 2 files are HDF5 (nibabel reads them through h5py)
+MINC_EXTENSIONS = (".mnc",)
+#: the formats read by nibabel alone
+NIBABEL_EXTENSIONS = MGH_EXTENSIONS + MINC_EXTENSIONS
+SCAN_EXTENSIONS = (SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + NIBABEL_EXTENSIONS + (".npy", ".vol")
                    + RAW_EXTENSIONS)
 
 
@@ -372,14 +378,15 @@ def _nifti_affine(path: str):
             logger.disabled = disabled
         unit = img.header.get_xyzt_units()[0] if hasattr(img.header, "get_xyzt_units") else "mm"
         pixdim = None
-        if "pixdim" in img.header:  # as the file has it: nibabel's header check sets a 0 to 1 (on stderr only)
+        keys = img.header.keys() if hasattr(img.header, "keys") else ()  # a MINC header has no fields ('in' fails)
+        if "pixdim" in keys:  # as the file has it: nibabel's header check sets a 0 to 1 (on stderr only)
             from nibabel.openers import ImageOpener
 
             with ImageOpener(path) as fh:
                 pixdim = np.asarray(type(img.header).from_fileobj(fh, check=False)["pixdim"][1:4], np.float64)
     except Exception:  # noqa: BLE001 (ITK's reading stands)
         return None
-    codes = [int(img.header[k]) for k in ("qform_code", "sform_code") if k in img.header]
+    codes = [int(img.header[k]) for k in ("qform_code", "sform_code") if k in keys]
     if len(codes) == 2 and codes[1] > 0 and codes[0] > 0 and not np.any(affine[:3, :3]):
         # sform_code set, its matrix all zero (a converter that set the code alone): nibabel (FSL, SPM,
         # nilearn) takes the sform as it is, a zero affine; ITK's reader (3D Slicer's) finds no orthonormal
@@ -506,7 +513,7 @@ def _say_nonfinite(path: str, nan: int, inf: int, first, became: float = 0.0) ->
         how = "" if became == 0 else f"0, then the file's rescale, its scl_inter {became:g}; "
         # an MGH file (nibabel's) is read as a NIfTI file is: its NaN and Inf as ITK's NIfTI reader makes them
         said = ("as rcq reads a NIfTI file's (ITK's NIfTI reader makes them so)"
-                if path.lower().endswith(MGH_EXTENSIONS) else "as ITK's NIfTI reader makes them")
+                if path.lower().endswith(NIBABEL_EXTENSIONS) else "as ITK's NIfTI reader makes them")
         warnings.warn(f"scan {path!r} holds {what} voxels (first at voxel x,y,z={first}): read as {became:g}, "
                       f"{said} ({how}to render them otherwise, replace them first, e.g. "
                       "numpy.nan_to_num(data, nan=0, posinf=VALUE, neginf=VALUE))", stacklevel=4)
@@ -819,9 +826,45 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
                          "no volume; fix the header's sform or qform" + (
                              " (nibabel: img.set_sform(affine, code=1), or set sform_code to 0 to place it by its "
                              "voxel sizes alone)" if said else ""))
-    fmt = next(e for e in NIFTI_EXTENSIONS + MGH_EXTENSIONS if path.lower().endswith(e)).lstrip(".")
+    fmt = next(e for e in NIFTI_EXTENSIONS + NIBABEL_EXTENSIONS if path.lower().endswith(e)).lstrip(".")
     return Scan(data=np.ascontiguousarray(arr.transpose(2, 1, 0)), spacing=spacing, origin=affine[:3, 3],
                 direction=affine[:3, :3] / spacing[None, :], source=path, format=fmt)
+
+
+def _read_minc(path: str, volume=None) -> Scan:
+    """A MINC file, read by nibabel (:func:`_read_nifti_sheared`: placed by its affine, the voxels scaled by its
+    image-min and image-max as nibabel scales them); a MINC 2 file (HDF5) needs h5py, which nibabel reads it
+    through: said, with the ways to get it read."""
+    with open(path, "rb") as fh:
+        hdf5 = fh.read(8) == b"\x89HDF\r\n\x1a\n"
+    if hdf5:
+        try:
+            import h5py  # noqa: F401
+        except ImportError:
+            name = os.path.basename(path)
+            raise SceneError(f"scan {path!r} is a MINC 2 file (HDF5), which nibabel reads through h5py, not "
+                             f"installed: pip install h5py; or convert it to MINC 1 (mincconvert {name} minc1.mnc) "
+                             f"or NIfTI (mnc2nii {name} scan.nii)") from None
+    said = f"nibabel could not read it as MINC {2 if hdf5 else 1}"
+    try:
+        import nibabel as nib
+
+        with _nibabel_said(path, quiet=True), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # scipy's netcdf: "Cannot close a netcdf_file opened with mmap=True"
+            shape = tuple(int(n) for n in nib.load(path).shape)
+    except Exception as exc:  # noqa: BLE001
+        raise SceneError(f"scan {path!r} could not be read: {said} ({' '.join(str(exc).split())[:300]})") from None
+    if len(shape) != 3:
+        # nibabel gives a 4D MINC file's axes in the file's order, time first, and its affine for three of them:
+        # picking volume K as the last axis (a NIfTI's time axis) would slice x
+        raise SceneError(f"scan {path!r} is a {len(shape)}D MINC file (sizes {shape}, in the file's order: time "
+                         "first); rcq reads 3D MINC files: extract one volume first (MINC's tools: mincreshape "
+                         f"-dimrange time=K,0 {os.path.basename(path)} one.mnc)")
+    if volume is not None:
+        raise SceneError(f"scan {path!r} is 3D: 'volume' (--volume) picks one volume of a 4D scan; leave it out")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Cannot close a netcdf_file")
+        return _read_nifti_sheared(path, said)
 
 
 def _nrrd_header(head: bytes):
@@ -2579,7 +2622,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
 
         path = collection_member(path)
         low = path.lower()
-    if os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + MGH_EXTENSIONS
+    if os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + NIBABEL_EXTENSIONS
                                                          + (".npy", ".vol")):
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
                                    ("byte_order", byte_order is not None), ("offset", bool(offset))) if v]
@@ -2587,7 +2630,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             raise SceneError(f"scan {path!r} carries its own voxel layout; {', '.join(map(repr, raw_only))} "
                              "describe raw files")
     if volume is not None and not (os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS
-                                                                                     + MGH_EXTENSIONS)):
+                                                                                     + NIBABEL_EXTENSIONS)):
         raise SceneError(f"scan {path!r}: 'volume' (--volume) picks one volume of a 4D NIfTI, NRRD or MetaImage "
                          "file or DICOM series; leave it out")
     if os.path.isdir(path):
@@ -2596,6 +2639,10 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path, volume=volume)
     elif low.endswith(MGH_EXTENSIONS):
         scan = _read_nifti_sheared(path, "nibabel could not read it as MGH", volume)
+    elif low.endswith(MINC_EXTENSIONS):
+        # review179: "scene file 'brainweb.mnc' is not valid XML", a MINC 2 file's "it is an HDF5 file: save the
+        # volume as .npy" (its placement lost)
+        scan = _read_minc(path, volume)
     elif low.endswith((".vti", ".pvti")):  # .pvti: ParaView's parallel image, its pieces' .vti files
         from rcq.io.vtkfile import read_vti
 
