@@ -1081,8 +1081,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")
     r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes; a folder "
                                  "of that name is ./NAME), or a "
-                                 "scan: .nii, .nii.gz, .hdr/.img, .mgz, .mnc, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, .vtk, "
-                                 ".npy, .vol, a DICOM "
+                                 "scan: .nii, .nii.gz, .hdr/.img, .mgz, .mnc, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, "
+                                 ".vtk, .npy, .vol, a DICOM "
                                  ".dcm or folder, or raw voxels (with --shape and --dtype)")
     r.add_argument("-o", "--output", required=True,
                    help="output by extension: .exr (for an XML scene a .png is written beside it), .png, .jpg; "

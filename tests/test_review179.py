@@ -94,7 +94,7 @@ def _minc1(path, stored: np.ndarray, dims, starts, steps, image_range, valid_ran
     from scipy.io import netcdf_file
 
     f = netcdf_file(str(path), "w", version=1)
-    for name, n in zip(dims, stored.shape):
+    for name, n in zip(dims, stored.shape, strict=True):
         f.createDimension(name, n)
     axes = {"xspace": (1.0, 0.0, 0.0), "yspace": (0.0, 1.0, 0.0), "zspace": (0.0, 0.0, 1.0)}
     for k, name in enumerate(("xspace", "yspace", "zspace")):
@@ -104,7 +104,8 @@ def _minc1(path, stored: np.ndarray, dims, starts, steps, image_range, valid_ran
         v.step, v.start, v.direction_cosines = float(steps[k]), float(starts[k]), np.array(axes[name])
     if "time" in dims:
         t = f.createVariable("time", "d", ())
-        t.varid, t.vartype, t.spacing, t.step, t.start = "MINC standard variable", "dimension____", "regular__", 1.0, 0.0
+        t.varid, t.vartype, t.spacing = "MINC standard variable", "dimension____", "regular__"
+        t.step, t.start = 1.0, 0.0
     img = f.createVariable("image", "h", tuple(dims))
     img.signtype, img.valid_range, img.complete = "signed__", np.array(valid_range, dtype=float), "true_"
     img[:] = stored
