@@ -180,3 +180,26 @@ def test_a_minc2_file_without_h5py_names_what_reads_it(tmp_path):
     path.write_bytes(b"\x89HDF\r\n\x1a\n" + bytes(504))
     with pytest.raises(SceneError, match=r"MINC 2 file \(HDF5\).*pip install h5py.*mincconvert brain\.mnc.*mnc2nii"):
         read_scan(str(path))
+
+
+def test_a_nrrd_with_a_space_dimension_and_no_space_is_said_to_be_read_as_lps(tmp_path):
+    """A NRRD whose header gives ``space dimension: 3`` (NRRD's world space without a name), ``space directions``
+    and ``space origin: (1,2,3)``, as some converters write it. ITK's reader takes its world axes as LPS:
+    the origin lands at RAS (-1, -2, 3), its x and y turned round against a file meant as RAS. Before: silently
+    (a named space without patient axes, ``scanner-xyz``, was said); now the same warning, naming the header's
+    space dimension and the patient space to write. The placement is ITK's, unchanged: voxel (i, j, k) at RAS
+    (-(1 + i), -(2 + j), 3 + 2 k)."""
+    from rcq.io.readers import read_scan
+
+    hu = np.arange(24, dtype=np.int16).reshape(2, 3, 4)
+    path = _nrrd(tmp_path / "sd.nrrd", hu, [(1, 0, 0), (0, 1, 0), (0, 0, 2)], (1, 2, 3), space="x")
+    text = open(path, "rb").read().replace(b"space: x\n", b"space dimension: 3\n")
+    open(path, "wb").write(text)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scan = read_scan(path)
+    said = [str(w.message) for w in caught]
+    assert len(said) == 1 and "space dimension: 3" in said[0] and "left-posterior-superior (LPS)" in said[0] \
+        and "space: right-anterior-superior" in said[0], said
+    np.testing.assert_allclose((scan.affine @ [3, 2, 1, 1.0])[:3], [-4.0, -4.0, 5.0])
+    np.testing.assert_array_equal(scan.data, hu)

@@ -967,6 +967,10 @@ def _warn_nrrd_space(path: str, fields: dict) -> None:
     import warnings
 
     space = fields.get("space", "").strip()
+    if not space and fields.get("space dimension", "").strip():
+        # review179: 'space dimension: 3' (NRRD's world space without a name) with space directions and an origin
+        # was placed as LPS without a word, where a named space without patient axes was said
+        space = f"space dimension: {fields['space dimension'].strip()}, no named space"
     if not space or space.lower() in _NRRD_PATIENT_SPACES:
         return
     mirrored = (" (a left-handed frame: read so, the scan is mirrored)" if "left-handed" in space.lower()
