@@ -203,3 +203,34 @@ def test_a_nrrd_with_a_space_dimension_and_no_space_is_said_to_be_read_as_lps(tm
         and "space: right-anterior-superior" in said[0], said
     np.testing.assert_allclose((scan.affine @ [3, 2, 1, 1.0])[:3], [-4.0, -4.0, 5.0])
     np.testing.assert_array_equal(scan.data, hu)
+
+
+def test_the_readmes_python_example_for_a_scan_runs(tmp_path, monkeypatch):
+    """The task's "from Python (``rcq.scan`` API as the README shows)": the README's "Your own data" showed three
+    commands and no Python; a user had to read ``rcq/scan/render.py`` to find ``prepare``, ``render_scan``,
+    ``render_orbit`` and ``write``. Now it holds a block; this runs it as written, in a folder with a small
+    ``ct.nii.gz`` (16 x 12 x 10 HU, 0.7 x 0.7 x 1.5 mm), its image size made 16 pixels and its turntable 4 frames
+    (not 72): it writes the image, the turntable and the scene, and returns RGB and opacity."""
+    import re
+    from pathlib import Path
+
+    import nibabel as nib
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = re.search(r"The same from Python \(`rcq\.scan`\):\n\n```python\n(.*?)```", text, re.S)
+    assert block, "the README's Python example for a scan"
+    code = block.group(1).replace("res=384", "res=16")
+    assert code.count('"out/turn.mp4", 72)') == 1
+    code = code.replace('"out/turn.mp4", 72)', '"out/turn.mp4", 4)')
+    hu = np.full((16, 12, 10), -1000, np.int16)
+    hu[4:12, 3:9, 2:8] = 700
+    monkeypatch.chdir(tmp_path)
+    nib.save(nib.Nifti1Image(hu, np.diag([0.7, 0.7, 1.5, 1.0])), "ct.nii.gz")
+    (tmp_path / "out").mkdir()
+    space: dict = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        exec(compile(code, "README.md", "exec"), space)  # noqa: S102 - the README's own code
+    assert space["img"].shape == (16, 16, 4) and space["img"][..., 3].max() > 0
+    for made in ("out/ct.png", "out/turn.mp4", "mine/ct.xml", "mine/data/ct.vol"):
+        assert (tmp_path / made).stat().st_size > 0, made
