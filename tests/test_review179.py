@@ -234,3 +234,34 @@ def test_the_readmes_python_example_for_a_scan_runs(tmp_path, monkeypatch):
     assert space["img"].shape == (16, 16, 4) and space["img"][..., 3].max() > 0
     for made in ("out/ct.png", "out/turn.mp4", "mine/ct.xml", "mine/data/ct.vol"):
         assert (tmp_path / made).stat().st_size > 0, made
+
+
+def test_a_folder_holding_a_scan_or_a_zarr_store_is_named(tmp_path):
+    """A user gives a folder: a BIDS subject's ``anat/`` (``sub-01_T1w.nii.gz`` and its ``.json`` sidecar), or an
+    (OME-)Zarr store, a folder too. rcq reads a folder as a DICOM series; before, both were refused with "folder
+    'anat' holds no DICOM series" alone. Now the refusal names the scan file in it (and the command with that
+    file), or says it is a Zarr store, which rcq does not read, and how to save one of its arrays as .npy. An
+    empty folder is said as before."""
+    import nibabel as nib
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    anat = tmp_path / "anat"
+    anat.mkdir()
+    nib.save(nib.Nifti1Image(np.zeros((4, 4, 4), np.int16), np.eye(4)), str(anat / "sub-01_T1w.nii.gz"))
+    (anat / "sub-01_T1w.json").write_text('{"RepetitionTime": 2.3}')
+    with pytest.raises(SceneError, match=r"holds no DICOM series; it holds sub-01_T1w\.nii\.gz, a scan rcq reads: "
+                                         r"give the file, not its folder \(rcq render .*anat/sub-01_T1w\.nii\.gz"):
+        read_scan(str(anat))
+    store = tmp_path / "cells.zarr"
+    store.mkdir()
+    (store / ".zgroup").write_text('{"zarr_format": 2}')
+    with pytest.raises(SceneError, match=r"it is a Zarr store \(\.zgroup\), which rcq does not read: save one "
+                                         r"3D array of it as \.npy .*zarr\.open\('cells\.zarr', mode='r'\)"
+                                         r"\['0'\]\[0, 0\]"):
+        read_scan(str(store))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(SceneError, match=r"holds no DICOM series$"):
+        read_scan(str(empty))

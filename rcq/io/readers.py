@@ -1366,7 +1366,7 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
             raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)"
                              f"{why}")
         raise SceneError(f"folder {folder!r} holds no DICOM series"
-                         f"{why or _dicom_subfolders(folder) or _slice_stack(folder)}")
+                         f"{why or _dicom_subfolders(folder) or _slice_stack(folder) or _folder_hint(folder)}")
     if member is not None:
         mine = os.path.realpath(member)
         series = [s for s in series if mine in map(os.path.realpath, reader.GetGDCMSeriesFileNames(folder, s))]
@@ -1854,6 +1854,36 @@ def _slice_stack(folder: str) -> str:
                     "file, which rcq does not read as a volume: stack them in their order into one 3D .npy indexed "
                     f"[x, y, z], np.save('scan.npy', np.stack([{read} for f in {order}], "
                     f"axis=-1)) ({imports} imported; {said}), then rcq render scan.npy --spacing X,Y,Z")
+    return ""
+
+
+#: the files that mark a folder as a Zarr store (v2: an array's .zarray, a group's .zgroup; v3: zarr.json)
+_ZARR_MARKS = (".zarray", ".zgroup", "zarr.json")
+
+
+def _folder_hint(folder: str) -> str:
+    """``"; it is a Zarr store ..."`` or ``"; it holds t1.nii.gz, a scan rcq reads: give that file"``: what a
+    folder given as a scan (read as a DICOM series) is where it is neither a series nor a stack of slices
+    (review179: "holds no DICOM series" alone, for a BIDS subject's anat/ folder holding its .nii.gz and .json,
+    or an (OME-)Zarr store); empty where neither."""
+    try:
+        names = sorted(os.listdir(folder))
+    except OSError:
+        return ""
+    if any(n in names for n in _ZARR_MARKS):
+        base = os.path.basename(os.path.normpath(folder))
+        return (f"; it is a Zarr store ({', '.join(n for n in _ZARR_MARKS if n in names)}), which rcq does not read: "
+                "save one 3D array of it as .npy indexed [x, y, z], np.save('scan.npy', np.asarray(A).transpose(2, "
+                f"1, 0)), with A = zarr.open({base!r}, mode='r') where the store is one array stored (z, y, x), or "
+                f"A = zarr.open({base!r}, mode='r')['0'][0, 0] for an OME-Zarr image's full resolution (its axes t, "
+                "c, z, y, x); then rcq render scan.npy --spacing X,Y,Z")
+    scans = [n for n in names if os.path.isfile(os.path.join(folder, n)) and n.lower().endswith(
+        SITK_EXTENSIONS + VTK_EXTENSIONS + NIBABEL_EXTENSIONS + (".npy", ".vol"))]
+    if scans:
+        shown = ", ".join(scans[:4]) + (f" and {len(scans) - 4} more" if len(scans) > 4 else "")
+        one = os.path.join(folder, scans[0])
+        return (f"; it holds {shown}, {'a scan' if len(scans) == 1 else 'scans'} rcq reads: give the file, "
+                f"not its folder (rcq render {one} ...)")
     return ""
 
 
