@@ -216,7 +216,7 @@ def test_the_readmes_python_example_for_a_scan_runs(tmp_path, monkeypatch):
 
     import nibabel as nib
 
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
     block = re.search(r"The same from Python \(`rcq\.scan`\):\n\n```python\n(.*?)```", text, re.S)
     assert block, "the README's Python example for a scan"
     code = block.group(1).replace("res=384", "res=16")
@@ -265,3 +265,35 @@ def test_a_folder_holding_a_scan_or_a_zarr_store_is_named(tmp_path):
     empty.mkdir()
     with pytest.raises(SceneError, match=r"holds no DICOM series$"):
         read_scan(str(empty))
+
+
+@pytest.mark.parametrize("name, fmt", [("ct.nii.gz", "it is not a NIfTI file"), ("ct.nii", "it is not a NIfTI file"),
+                                       ("ct.nrrd", "it is not a NRRD file"), ("ct.mha", "it is not a MetaImage file"),
+                                       ("ct.npy", "is not a NumPy .npy file"), ("ct.dcm", "not a DICOM file"),
+                                       ("ct.mnc", "nibabel could not read it as MINC 1")])
+@pytest.mark.parametrize("content", ["empty", "html", "gzip html"])
+def test_an_empty_file_or_a_saved_web_page_is_said(tmp_path, name, fmt, content):
+    """A failed download under the scan's name: ``wget`` of a link behind a sign-in saves the sign-in page as
+    ``ct.nii.gz`` (the server may gzip it), an interrupted copy leaves 0 bytes. ``rcq render ct.nii.gz``.
+    Before: "could not be read: sitk::ERROR: Unable to determine ImageIO reader for 'ct.nii.gz'" (NIfTI, NRRD,
+    MetaImage), "not a DICOM file that GDCM can read" and the others without a word on what the file holds. Now
+    the refusal names the format the file is not and says it is empty, or a web page, and to get the file
+    again. A file of other bytes (not a download's leftover) is refused as before, without that line."""
+    import gzip
+
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    page = b"<!DOCTYPE html>\n<html><head><title>Sign in</title></head><body>Sign in</body></html>\n"
+    path = tmp_path / name
+    path.write_bytes({"empty": b"", "html": page, "gzip html": gzip.compress(page)}[content])
+    said = "it is empty (0 bytes)" if content == "empty" else "it is an HTML page"
+    with pytest.raises(SceneError) as caught:
+        read_scan(str(path))
+    msg = str(caught.value)
+    assert fmt in msg and said in msg and ("get the file again" in msg.lower() or "download the file" in msg), msg
+    assert "Unable to determine ImageIO reader" not in msg, msg
+    path.write_bytes(bytes(range(7, 200)))
+    with pytest.raises(SceneError) as caught:
+        read_scan(str(path))
+    assert "it is empty" not in str(caught.value) and "HTML" not in str(caught.value)

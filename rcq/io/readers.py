@@ -783,7 +783,8 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
         # nibabel's reason: a file cut short ("Expected 122880 bytes, got 73626 bytes ... could the file be
         # damaged?", "Compressed file ended before the end-of-stream marker") was "nibabel could not read it as MGH"
         why = " ".join(str(exc).split())[:300]
-        raise SceneError(f"scan {path!r} could not be read: {itk_message}" + (f" ({why})" if why else "")) from None
+        raise SceneError(f"scan {path!r} could not be read: {itk_message}" + (f" ({why})" if why else "")
+                         + _what_it_holds(path)) from None
     if arr.ndim == 5 and arr.shape[3] == 1:  # (x, y, z, 1, c): a vector field's components, as ITK reads them
         arr = arr[:, :, :, 0, :]
     if arr.ndim == 4:
@@ -853,7 +854,8 @@ def _read_minc(path: str, volume=None) -> Scan:
             warnings.simplefilter("ignore")  # scipy's netcdf: "Cannot close a netcdf_file opened with mmap=True"
             shape = tuple(int(n) for n in nib.load(path).shape)
     except Exception as exc:  # noqa: BLE001
-        raise SceneError(f"scan {path!r} could not be read: {said} ({' '.join(str(exc).split())[:300]})") from None
+        raise SceneError(f"scan {path!r} could not be read: {said} ({' '.join(str(exc).split())[:300]})"
+                         + _what_it_holds(path)) from None
     if len(shape) != 3:
         # nibabel gives a 4D MINC file's axes in the file's order, time first, and its affine for three of them:
         # picking volume K as the last axis (a NIfTI's time axis) would slice x
@@ -1278,7 +1280,13 @@ def _unreadable(path: str, said: str, full: str = "", native: str = "") -> str:
     except RuntimeError:
         from rcq.io.scene import not_xml_hint
 
-        hint = not_xml_hint(path, misnamed=True)  # e.g. a .nii that is gzip-compressed (a .nii.gz renamed)
+        name = next((n for exts, n in _ITK_FORMATS if path.lower().endswith(exts)), None)
+        what = _what_it_holds(path)  # review179: an empty file, a web page saved as ct.nii.gz (gzipped or not)
+        hint = "" if what else not_xml_hint(path, misnamed=True)  # e.g. a .nii that is gzip-compressed
+        if not hint and name and "Unable to determine ImageIO reader" in said:
+            # ("sitk::ERROR: Unable to determine ImageIO reader for 'ct.nii.gz'" alone, before)
+            return (f"scan {path!r} could not be read: it is not a {name} file (ITK's {name} reader does not take "
+                    f"its header){what}")
         return f"scan {path!r} could not be read{hint or ': ' + said}"
     if "Bad direction" in full:  # ITK's "Bad direction, determinant is 0. Refusing to change direction ...",
         # its last line a row of the matrix: said as the file being truncated before
@@ -1315,6 +1323,38 @@ def _unreadable(path: str, said: str, full: str = "", native: str = "") -> str:
     return (f"scan {path!r} could not be read: its header describes {'x'.join(map(str, size))} voxels ({need} "
             f"bytes) but they could not be read{where}: the file is truncated, or its data file missing or short "
             f"(ITK: {_native_line(native) or said})")
+
+
+#: the formats ITK reads by extension, named in a refusal of a file whose header none of its readers takes
+_ITK_FORMATS = ((NIFTI_EXTENSIONS + (".img", ".img.gz"), "NIfTI"), ((".nrrd", ".nhdr"), "NRRD"),
+                ((".mha", ".mhd"), "MetaImage"), ((".vtk",), "VTK legacy"))
+
+
+def _what_it_holds(path: str) -> str:
+    """``"; it is empty (0 bytes) ..."`` or ``"; it is an HTML page ..."``: what a file that its format's reader
+    refused holds, where it is one of the two things a failed copy or download leaves under the file's name;
+    empty otherwise."""
+    try:
+        size = os.path.getsize(path)
+        with open(path, "rb") as fh:
+            head = fh.read(512)
+    except OSError:
+        return ""
+    if size == 0:
+        return "; it is empty (0 bytes): a copy or download that did not finish? Get the file again"
+    if head.startswith(b"\x1f\x8b"):  # a .nii.gz: what the gzip stream holds
+        import gzip
+        import zlib
+
+        try:
+            with gzip.open(path, "rb") as fh:
+                head = fh.read(512)
+        except (OSError, EOFError, zlib.error):
+            return ""
+    if head.lstrip().lower().startswith((b"<!doctype html", b"<html")):
+        return ("; it is an HTML page, a web page saved under the file's name (a download that got a sign-in or "
+                "error page?): download the file itself again")
+    return ""
 
 
 def _native_line(native: str) -> str:
@@ -1364,7 +1404,7 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
         why = _undecodable(folder, member)
         if member is not None:
             raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)"
-                             f"{why}")
+                             f"{why or _what_it_holds(member)}")
         raise SceneError(f"folder {folder!r} holds no DICOM series"
                          f"{why or _dicom_subfolders(folder) or _slice_stack(folder) or _folder_hint(folder)}")
     if member is not None:
@@ -2781,7 +2821,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         with open(path, "rb") as fh:
             if fh.read(6) != b"\x93NUMPY":  # else NumPy reads any other bytes as a pickle and says to allow it
                 raise SceneError(f"scan {path!r} is not a NumPy .npy file (it does not begin with the .npy magic "
-                                 "string); write the volume with numpy.save, indexed [x, y, z]")
+                                 "string)" + (_what_it_holds(path)
+                                              or "; write the volume with numpy.save, indexed [x, y, z]"))
         try:
             arr = np.load(path, allow_pickle=False)
         except ValueError as exc:  # object arrays (pickles), a file that is not .npy
