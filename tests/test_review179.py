@@ -297,3 +297,31 @@ def test_an_empty_file_or_a_saved_web_page_is_said(tmp_path, name, fmt, content)
     with pytest.raises(SceneError) as caught:
         read_scan(str(path))
     assert "it is empty" not in str(caught.value) and "HTML" not in str(caught.value)
+
+
+def test_a_raw_file_of_another_layout_gets_the_layouts_its_size_fits(tmp_path):
+    """A scanner's raw export: 64 bytes of header, then 8 x 10 x 12 big-endian float32 voxels (3904 bytes).
+    ``rcq render ct.raw --shape 8,10,12 --dtype float32 --byte-order big``. Before: "shape 8x10x12 of float32
+    needs 3840 bytes after an offset of 0, but the file has 3904" (the numbers alone). Now the refusal adds the
+    layouts the size fits: a 64-byte header (--offset 64; 3904 - 3840); with --offset 64 but --shape 8,10,13
+    (4160 bytes), 12 slices of 8 x 10 (3840 / 320); as int16 (1920 bytes: the header guess left out, half the
+    file), 24 slices or 4-byte voxels. --offset 64 reads it, the marker at x, y, z = (5, 4, 3)."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    vox = np.zeros((12, 10, 8), ">f4")
+    vox[3, 4, 5] = 1.0
+    path = tmp_path / "ct.raw"
+    path.write_bytes(b"H" * 64 + vox.tobytes())
+    raw = {"shape": (8, 10, 12), "dtype": "float32", "byte_order": "big"}
+    with pytest.raises(SceneError, match=r"needs 3840 bytes after an offset of 0, but the file has 3904: a header "
+                                         r"of 64 bytes before the voxels \(--offset 64; Python: offset=\.\.\.\)\?$"):
+        read_scan(str(path), **raw)
+    with pytest.raises(SceneError, match=r"needs 4160 bytes after an offset of 64, but the file has 3840: 12 "
+                                         r"slices of 8x10 \(--shape 8,10,12\)\?$"):
+        read_scan(str(path), **dict(raw, shape=(8, 10, 13)), offset=64)
+    with pytest.raises(SceneError, match=r"needs 1920 bytes after an offset of 64, but the file has 3840: 24 slices "
+                                         r"of 8x10 \(--shape 8,10,24\); or voxels of 4 bytes \(--dtype float32"):
+        read_scan(str(path), **dict(raw, dtype="int16"), offset=64)
+    scan = read_scan(str(path), **raw, offset=64)
+    assert [tuple(int(v) for v in a[::-1]) for a in np.argwhere(scan.data == 1.0)] == [(5, 4, 3)]

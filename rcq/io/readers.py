@@ -2407,8 +2407,20 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
     need = x * y * z * dt.itemsize
     have = os.path.getsize(path) - offset
     if have != need:
+        # review179: the numbers alone; a scanner's raw export often has a header before the voxels (the file 64
+        # bytes longer: --offset 64), or another slice count or voxel size than the one given
+        guess = []
+        if need < have < 2 * need:  # (a header smaller than the voxels)
+            guess.append(f"a header of {have - need} bytes before the voxels (--offset {offset + have - need}; "
+                         "Python: offset=...)")
+        per_slice = x * y * dt.itemsize
+        if have > 0 and have % per_slice == 0 and have // per_slice != z:
+            guess.append(f"{have // per_slice} slices of {x}x{y} (--shape {x},{y},{have // per_slice})")
+        sizes = {1: "uint8", 2: "int16", 4: "float32", 8: "float64"}
+        guess += [f"voxels of {n} bytes (--dtype {name} or another of that size)" for n, name in sizes.items()
+                  if n != dt.itemsize and x * y * z * n == have]
         raise SceneError(f"raw {path!r}: shape {x}x{y}x{z} of {dt.name} needs {need} bytes after an offset of "
-                         f"{offset}, but the file has {have}")
+                         f"{offset}, but the file has {have}" + (f": {'; or '.join(guess)}?" if guess else ""))
     return np.fromfile(path, dtype=dt, offset=offset).reshape(z, y, x).astype(dt.newbyteorder("="))
 
 
