@@ -555,6 +555,16 @@ def _render_scan(args) -> int:
     return 0
 
 
+def _preset_said(prep, raycast) -> str:
+    """The preset's name for the render's line, and what of it ``--raycast`` replaced (review179: ``--raycast
+    tf=window ...`` rendered a window and the line said "(ct-bone, ...)" alone)."""
+    given = [k for k in ("tf", "tf_points", "volume_tf") if raycast and k in raycast]
+    if not given:
+        return prep.info["preset"]
+    return ("the TF of --raycast " + " ".join(f"{k}={raycast[k]}" if k == "tf" else k for k in given)
+            + f" over preset {prep.info['preset']}")
+
+
 def _render_one_view(args, opts: dict, raycast) -> int:
     """``rcq render SCAN -o out.png``: read, check, render, said as the project's long work is (review112: a
     large scan's render said nothing until it was done): a bar at once where stderr is a terminal, and in a
@@ -570,7 +580,7 @@ def _render_one_view(args, opts: dict, raycast) -> int:
         img = rs.render_scan(prep, args.output, alpha=args.alpha, raycast=raycast)
         bar.update()
     h, w = img.shape[:2]
-    print(f"rendered {args.scene} ({prep.info['preset']}, azimuth {prep.settings.azimuth:g}, elevation "
+    print(f"rendered {args.scene} ({_preset_said(prep, raycast)}, azimuth {prep.settings.azimuth:g}, elevation "
           f"{prep.settings.elevation:g}{_spacing_taken(prep, args)}) at {w}x{h} in {time.perf_counter() - t0:.3f} s "
           f"-> {args.output}")
     return 0

@@ -325,3 +325,21 @@ def test_a_raw_file_of_another_layout_gets_the_layouts_its_size_fits(tmp_path):
         read_scan(str(path), **dict(raw, dtype="int16"), offset=64)
     scan = read_scan(str(path), **raw, offset=64)
     assert [tuple(int(v) for v in a[::-1]) for a in np.argwhere(scan.data == 1.0)] == [(5, 4, 3)]
+
+
+def test_the_render_line_says_a_tf_given_by_raycast(tmp_path, capsys):
+    """``rcq render ct.nrrd -o ct.png --raycast tf=window --raycast tf_lo=200 --raycast tf_hi=2000``: the image is
+    the window's (the preset's TF replaced), and the line said "rendered ct.nrrd (ct-bone, azimuth 0, ...)", the
+    preset alone. Now it says the TF came from --raycast, over the preset (whose shading and unit stay); without
+    a TF option the line is as before."""
+    from rcq import cli
+
+    path = _marker_ct(tmp_path)
+    out = str(tmp_path / "ct.png")
+    common = ["render", path, "-o", out, "--res", "8", "-q", "--preset", "ct-bone"]
+    assert cli.main(common + ["--raycast", "tf=window", "--raycast", "tf_lo=200", "--raycast", "tf_hi=2000"]) == 0
+    assert "(the TF of --raycast tf=window over preset ct-bone, azimuth 0" in capsys.readouterr().out
+    assert cli.main(common + ["--raycast", "tf_points=0 0 0 0 0; 1500 1 1 1 1"]) == 0
+    assert "(the TF of --raycast tf_points over preset ct-bone, azimuth 0" in capsys.readouterr().out
+    assert cli.main(common) == 0
+    assert f"rendered {path} (ct-bone, azimuth 0" in capsys.readouterr().out
