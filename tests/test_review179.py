@@ -343,3 +343,24 @@ def test_the_render_line_says_a_tf_given_by_raycast(tmp_path, capsys):
     assert "(the TF of --raycast tf_points over preset ct-bone, azimuth 0" in capsys.readouterr().out
     assert cli.main(common) == 0
     assert f"rendered {path} (ct-bone, azimuth 0" in capsys.readouterr().out
+
+
+def test_coverage_of_a_back_to_front_scene_is_measured():
+    """``rcq.analysis.convergence.coverage`` (``rcq study``'s share of pixels the volume covers) turns the opacity
+    AOV on; on a scene composited back to front it failed inside the kernel before ("opacity_aov needs
+    compositing='front_to_back'"), and since set_options refuses the pair it would fail there. Now it measures
+    front to back (the same opacity) and puts the scene's own options back: the same mask as the front-to-back
+    scene's, 69 of the demo's 256 pixels at 16 x 16."""
+    import mitsuba as mi
+
+    import rcq.scenes
+    from rcq.analysis.convergence import coverage
+
+    scene = mi.load_file(rcq.scenes.path("demo.xml"), res="16")
+    front = coverage(scene, 2.0)
+    scene.integrator().set_options(compositing="back_to_front")
+    back = coverage(scene, 2.0)
+    assert 0 < int(front.sum()) < front.size
+    np.testing.assert_array_equal(back, front)
+    assert scene.integrator().renderer.options.compositing == "back_to_front"
+    assert not scene.integrator().renderer.options.opacity_aov

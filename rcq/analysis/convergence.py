@@ -60,7 +60,9 @@ def coverage(scene, f: float, spp=None, seed=0) -> np.ndarray:
     renderer = scene.integrator().renderer
     saved = renderer.options
     try:
-        renderer.set_options(opacity_aov=True, samples_per_voxel=float(f))
+        # front to back: the opacity it keeps is the same in either order, and back to front keeps none (refused
+        # with opacity_aov since review179)
+        renderer.set_options(opacity_aov=True, compositing="front_to_back", samples_per_voxel=float(f))
         return render(scene, spp=spp, seed=seed)[..., 3] > 0.0
     finally:
         renderer.options = saved
