@@ -1287,7 +1287,7 @@ def _unreadable(path: str, said: str, full: str = "", native: str = "") -> str:
             # ("sitk::ERROR: Unable to determine ImageIO reader for 'ct.nii.gz'" alone, before)
             return (f"scan {path!r} could not be read: it is not a {name} file (ITK's {name} reader does not take "
                     f"its header){what}")
-        return f"scan {path!r} could not be read{hint or ': ' + said}"
+        return f"scan {path!r} could not be read{hint or ': ' + said}{what}"
     if "Bad direction" in full:  # ITK's "Bad direction, determinant is 0. Refusing to change direction ...",
         # its last line a row of the matrix: said as the file being truncated before
         n = reader.GetDimension()
