@@ -364,3 +364,23 @@ def test_coverage_of_a_back_to_front_scene_is_measured():
     np.testing.assert_array_equal(back, front)
     assert scene.integrator().renderer.options.compositing == "back_to_front"
     assert not scene.integrator().renderer.options.opacity_aov
+
+
+def test_a_philips_par_rec_pair_is_named_with_its_conversion(tmp_path, capsys):
+    """A user's Philips MR export, ``scan.PAR`` (a text header) and ``scan.REC`` (the voxels): ``rcq render
+    scan.PAR -o s.png`` (or the .REC). Before: "scene file 'scan.PAR' is not valid XML: not well-formed (invalid
+    token): line 1, column 1" and nothing more. Now it is named a PAR/REC pair, which rcq does not read, with
+    nibabel's parrec2nii (installed with rcq's nibabel) and the NIfTI file it writes, for either file of the
+    pair. A ``.rec`` without a PAR beside it says nothing of PAR/REC."""
+    from rcq import cli
+
+    (tmp_path / "scan.PAR").write_text("# === DATA DESCRIPTION FILE ========\n#\n# Dataset name: scan\n")
+    (tmp_path / "scan.REC").write_bytes(bytes(range(256)))
+    for given, which in (("scan.PAR", "the header"), ("scan.REC", "the voxels")):
+        assert cli.main(["render", str(tmp_path / given), "-o", str(tmp_path / "s.png")]) == 2
+        err = capsys.readouterr().err
+        assert f"it is {which} of a Philips PAR/REC pair, which rcq does not read: convert it with nibabel's " \
+               "parrec2nii (parrec2nii scan.PAR, writing scan.nii) or dcm2niix, then rcq render scan.nii" in err, err
+    (tmp_path / "other.rec").write_bytes(bytes(range(256)))
+    assert cli.main(["render", str(tmp_path / "other.rec"), "-o", str(tmp_path / "s.png")]) == 2
+    assert "PAR/REC" not in capsys.readouterr().err

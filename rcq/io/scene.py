@@ -165,6 +165,12 @@ def not_xml_hint(path: str, misnamed: bool = False) -> str:
         if head.startswith(magic) and not (misnamed and low.endswith(named)):
             said = todo.replace("PATH", repr(os.path.basename(path)))
             return (_tiff_hint(path) if todo is _TIFF else "") or f"; it is {what}: {said}"
+    par = _par_of(path, head)
+    if par:  # review179: Philips' PAR/REC pair, "not valid XML: not well-formed" alone before
+        stem = os.path.splitext(os.path.basename(par))[0]
+        return (f"; it is {'the header' if par == path else 'the voxels'} of a Philips PAR/REC pair, which rcq does "
+                f"not read: convert it with nibabel's parrec2nii (parrec2nii {os.path.basename(par)}, writing "
+                f"{stem}.nii) or dcm2niix, then rcq render {stem}.nii")
     if head.startswith(b"PK\x03\x04"):  # a zip: NumPy's savez (was "not valid XML: not well-formed" alone)
         import zipfile
 
@@ -191,6 +197,19 @@ def not_xml_hint(path: str, misnamed: bool = False) -> str:
                     f"np.load({os.path.basename(path)!r})[{volume!r}]), then rcq render scan.npy --spacing X,Y,Z")
         return "; it is a zip archive: unpack it (a DICOM series: give its folder, or one of its files)"
     return ""
+
+
+def _par_of(path: str, head: bytes) -> str | None:
+    """The PAR header of a Philips PAR/REC pair that ``path`` (its first bytes ``head``) is, or is the ``.REC``
+    voxels of (a ``.PAR`` beside it, in either case); None where it is neither."""
+    if head.startswith(b"# === DATA DESCRIPTION FILE"):
+        return path
+    stem, ext = os.path.splitext(path)
+    if ext.lower() == ".rec":
+        for e in (".PAR", ".par"):
+            if os.path.isfile(stem + e):
+                return stem + e
+    return None
 
 
 def volume_files(path: str, defaults: dict) -> list[str]:
