@@ -384,3 +384,26 @@ def test_a_philips_par_rec_pair_is_named_with_its_conversion(tmp_path, capsys):
     (tmp_path / "other.rec").write_bytes(bytes(range(256)))
     assert cli.main(["render", str(tmp_path / "other.rec"), "-o", str(tmp_path / "s.png")]) == 2
     assert "PAR/REC" not in capsys.readouterr().err
+
+
+def test_a_raw_file_whose_name_gives_its_layout_is_told_it(tmp_path):
+    """The Open SciVis Datasets (and many pipelines) name raw volumes by their layout: ``bonsai_4x5x6_uint8.raw``.
+    ``rcq render bonsai_4x5x6_uint8.raw -o b.png``. Before: "raw voxels ... need their layout, and its shape and
+    dtype are missing: give the shape (X, Y, Z) and the dtype (e.g. --shape 256,256,128 --dtype int16)", an
+    example unrelated to the file. Now the refusal gives the flags its name says, --shape 4,5,6 --dtype uint8,
+    which read it (x fastest: the file's value at byte x + 4 y + 20 z is voxel x, y, z); a name without a layout
+    keeps the example."""
+    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
+
+    path = tmp_path / "bonsai_4x5x6_uint8.raw"
+    path.write_bytes(bytes(range(120)))
+    with pytest.raises(SceneError, match=r"its name says 4x5x6 uint8: --shape 4,5,6 --dtype uint8 \(Python: "
+                                         r"shape=\(4,5,6\), dtype='uint8'\)$"):
+        read_scan(str(path))
+    scan = read_scan(str(path), shape=(4, 5, 6), dtype="uint8")
+    assert scan.data[3, 2, 1] == 1 + 4 * 2 + 20 * 3
+    plain = tmp_path / "scan.raw"
+    plain.write_bytes(bytes(120))
+    with pytest.raises(SceneError, match=r"\(e\.g\. --shape 256,256,128 --dtype int16\)$"):
+        read_scan(str(plain))

@@ -2365,6 +2365,21 @@ def _read_vol(path: str, spacing=None) -> np.ndarray:
     return arr[..., 0]
 
 
+#: a raw file's layout in its name, as the Open SciVis Datasets (klacansky.com) and many pipelines name them:
+#: ``bonsai_256x256x256_uint8.raw``, ``ct_512x512x300_int16.raw``
+_NAMED_LAYOUT = re.compile(r"(\d+)x(\d+)x(\d+)[_.-]+(u?int(?:8|16|32|64)|float(?:16|32|64))(?![a-z0-9])",
+                           re.IGNORECASE)
+
+
+def _layout_in_name(path: str) -> tuple[str, str, str] | None:
+    """``("256x256x256 uint8", "256,256,256", "uint8")`` where the file's name gives its layout; None otherwise."""
+    m = _NAMED_LAYOUT.search(os.path.basename(path))
+    if m is None:
+        return None
+    x, y, z, kind = m.groups()
+    return f"{x}x{y}x{z} {kind.lower()}", f"{x},{y},{z}", kind.lower()
+
+
 def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> np.ndarray:
     if shape is None or dtype is None:  # (only raw's extensions come here: the others have readers of their own)
         from rcq.io.scene import not_xml_hint
@@ -2373,9 +2388,12 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
         if hint:
             raise SceneError(f"scan {path!r}: not a known format{hint}")
         missing = " and ".join(n for n, v in (("shape", shape), ("dtype", dtype)) if v is None)
+        named = _layout_in_name(path)
         raise SceneError(f"scan {path!r}: raw voxels ({', '.join(RAW_EXTENSIONS)}) need their layout, and its "
                          f"{missing} {'are' if ' and ' in missing else 'is'} missing: give the shape (X, Y, Z) and "
-                         "the dtype (e.g. --shape 256,256,128 --dtype int16)")
+                         + (f"the dtype; its name says {named[0]}: --shape {named[1]} --dtype {named[2]} (Python: "
+                            f"shape=({named[1]}), dtype={named[2]!r})" if named else
+                            "the dtype (e.g. --shape 256,256,128 --dtype int16)"))
     if byte_order not in (None, "little", "big"):
         raise SceneError(f"raw: 'byte_order' must be 'little' or 'big' (got {byte_order!r})")
     try:
