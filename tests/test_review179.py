@@ -407,3 +407,30 @@ def test_a_raw_file_whose_name_gives_its_layout_is_told_it(tmp_path):
     plain.write_bytes(bytes(120))
     with pytest.raises(SceneError, match=r"\(e\.g\. --shape 256,256,128 --dtype int16\)$"):
         read_scan(str(plain))
+
+
+@pytest.mark.parametrize("name", ["tomo.mrc", "tomo.rec", "brain.am"])
+def test_an_mrc_or_amira_file_is_named(tmp_path, capsys, name):
+    """An electron tomogram (MRC: ``.mrc``, IMOD's ``.rec``; the word "MAP " at byte 208 of its 1024-byte header)
+    or an Amira/Avizo ``.am`` (its first line ``# AmiraMesh BINARY-LITTLE-ENDIAN 2.1``): ``rcq render tomo.mrc -o
+    t.png``. Before: "scene file 'tomo.mrc' is not valid XML: not well-formed (invalid token): line 1, column 0"
+    alone. Now the format is named, that rcq does not read it, and how to get a volume rcq reads (the MRC's
+    voxels through mrcfile, its voxel size in angstroms; Amira's saved as MetaImage or NIfTI)."""
+    import struct
+
+    from rcq import cli
+
+    if name.endswith(".am"):
+        body = b"# AmiraMesh BINARY-LITTLE-ENDIAN 2.1\n\ndefine Lattice 4 5 6\n\n@1\n" + bytes(120)
+        said = "it is an AmiraMesh file (Amira, Avizo), which rcq does not read: save the volume from Amira"
+    else:
+        head = bytearray(1024)
+        struct.pack_into("<4i", head, 0, 4, 5, 6, 2)  # nx, ny, nz, mode 2 (float32)
+        head[208:212] = b"MAP "
+        body = bytes(head) + bytes(480)
+        said = (f"it is an MRC file (electron microscopy, tomography), which rcq does not read: save it as .npy "
+                f"indexed [x, y, z], np.save('scan.npy', mrcfile.read('{name}').transpose(2, 1, 0))")
+    (tmp_path / name).write_bytes(body)
+    assert cli.main(["render", str(tmp_path / name), "-o", str(tmp_path / "t.png")]) == 2
+    err = capsys.readouterr().err
+    assert said in err, err

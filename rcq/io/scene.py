@@ -155,10 +155,19 @@ def not_xml_hint(path: str, misnamed: bool = False) -> str:
     says otherwise (a file of its own format that its reader refused is not misnamed)."""
     try:
         with open(path, "rb") as fh:
-            head = fh.read(132)
+            head = fh.read(212)
     except OSError:
         return ""
     low = path.lower()
+    name = repr(os.path.basename(path))
+    if head[208:212] == b"MAP " and _mrc_words(head):  # review179: MRC (cryo-EM, tomography; .mrc, .rec, .st, .map)
+        return (f"; it is an MRC file (electron microscopy, tomography), which rcq does not read: save it as .npy "
+                f"indexed [x, y, z], np.save('scan.npy', mrcfile.read({name}).transpose(2, 1, 0)) (mrcfile; its "
+                f"voxel size, mrcfile.open({name}).voxel_size, is in angstroms: 1e-7 mm), then rcq render scan.npy "
+                "--spacing X,Y,Z")
+    if head.startswith((b"# AmiraMesh", b"# Avizo")):  # review179: Amira's and Avizo's own format
+        return ("; it is an AmiraMesh file (Amira, Avizo), which rcq does not read: save the volume from Amira or "
+                "Avizo as MetaImage (.mhd) or NIfTI (.nii), which keep its voxel size and placement, and render that")
     if head[128:132] == b"DICM" and not (misnamed and low.endswith((".dcm", ".ima"))):
         return "; it is a DICOM file: name it .dcm, or give the folder that holds its series"
     for magic, what, todo, named in _MAGIC:
@@ -197,6 +206,18 @@ def not_xml_hint(path: str, misnamed: bool = False) -> str:
                     f"np.load({os.path.basename(path)!r})[{volume!r}]), then rcq render scan.npy --spacing X,Y,Z")
         return "; it is a zip archive: unpack it (a DICOM series: give its folder, or one of its files)"
     return ""
+
+
+def _mrc_words(head: bytes) -> bool:
+    """Whether an MRC header's first words are plausible in either byte order: three positive sizes and one of
+    the MRC 2014 modes (0 to 4, 6, 12, 101)."""
+    import struct
+
+    for order in "<>":
+        nx, ny, nz, mode = struct.unpack(order + "4i", head[:16])
+        if min(nx, ny, nz) > 0 and mode in (0, 1, 2, 3, 4, 6, 12, 101):
+            return True
+    return False
 
 
 def _par_of(path: str, head: bytes) -> str | None:
