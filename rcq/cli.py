@@ -555,14 +555,20 @@ def _render_scan(args) -> int:
     return 0
 
 
-def _preset_said(prep, raycast) -> str:
-    """The preset's name for the render's line, and what of it ``--raycast`` replaced (review179: ``--raycast
-    tf=window ...`` rendered a window and the line said "(ct-bone, ...)" alone)."""
+def _preset_said(prep, raycast, asked: str | None = None) -> str:
+    """The preset's name for the render's line, with its rescale (``asked``: the --preset given), and what of it
+    ``--raycast`` replaced (review179: ``--raycast tf=window ...`` rendered a window, and ``--preset ct-bone@data``
+    the preset stretched over the scan's range, and the line said "(ct-bone, ...)" alone)."""
+    from rcq.scan.presets import is_rescaled
+
+    name = prep.info["preset"]
+    if asked and is_rescaled(asked):
+        name += "@" + asked.rsplit("@", 1)[1]
     given = [k for k in ("tf", "tf_points", "volume_tf") if raycast and k in raycast]
     if not given:
-        return prep.info["preset"]
+        return name
     return ("the TF of --raycast " + " ".join(f"{k}={raycast[k]}" if k == "tf" else k for k in given)
-            + f" over preset {prep.info['preset']}")
+            + f" over preset {name}")
 
 
 def _render_one_view(args, opts: dict, raycast) -> int:
@@ -580,7 +586,8 @@ def _render_one_view(args, opts: dict, raycast) -> int:
         img = rs.render_scan(prep, args.output, alpha=args.alpha, raycast=raycast)
         bar.update()
     h, w = img.shape[:2]
-    print(f"rendered {args.scene} ({_preset_said(prep, raycast)}, azimuth {prep.settings.azimuth:g}, elevation "
+    said = _preset_said(prep, raycast, opts.get("preset"))
+    print(f"rendered {args.scene} ({said}, azimuth {prep.settings.azimuth:g}, elevation "
           f"{prep.settings.elevation:g}{_spacing_taken(prep, args)}) at {w}x{h} in {time.perf_counter() - t0:.3f} s "
           f"-> {args.output}")
     return 0

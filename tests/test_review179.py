@@ -331,7 +331,8 @@ def test_the_render_line_says_a_tf_given_by_raycast(tmp_path, capsys):
     """``rcq render ct.nrrd -o ct.png --raycast tf=window --raycast tf_lo=200 --raycast tf_hi=2000``: the image is
     the window's (the preset's TF replaced), and the line said "rendered ct.nrrd (ct-bone, azimuth 0, ...)", the
     preset alone. Now it says the TF came from --raycast, over the preset (whose shading and unit stay); without
-    a TF option the line is as before."""
+    a TF option the line is as before. So too ``--preset ct-bone@data`` (or ``@LO,HI``): the line said "(ct-bone,
+    ...)", whose TF the image no longer shows (rescaled onto the scan's range); now "(ct-bone@data, ...)"."""
     from rcq import cli
 
     path = _marker_ct(tmp_path)
@@ -343,6 +344,10 @@ def test_the_render_line_says_a_tf_given_by_raycast(tmp_path, capsys):
     assert "(the TF of --raycast tf_points over preset ct-bone, azimuth 0" in capsys.readouterr().out
     assert cli.main(common) == 0
     assert f"rendered {path} (ct-bone, azimuth 0" in capsys.readouterr().out
+    # --preset ct-bone@data: the preset stretched over the scan's range, [-1024, 1500] (said "(ct-bone, ...)")
+    for suffix in ("@data", "@-500,500"):
+        assert cli.main(common[:-1] + ["ct-bone" + suffix]) == 0
+        assert f"rendered {path} (ct-bone{suffix}, azimuth 0" in capsys.readouterr().out
 
 
 def test_coverage_of_a_back_to_front_scene_is_measured():
