@@ -555,6 +555,22 @@ def _render_scan(args) -> int:
     return 0
 
 
+def _preset_said(prep, raycast, asked: str | None = None) -> str:
+    """The preset's name for the render's line, with its rescale (``asked``: the --preset given), and what of it
+    ``--raycast`` replaced (review179: ``--raycast tf=window ...`` rendered a window, and ``--preset ct-bone@data``
+    the preset stretched over the scan's range, and the line said "(ct-bone, ...)" alone)."""
+    from rcq.scan.presets import is_rescaled
+
+    name = prep.info["preset"]
+    if asked and is_rescaled(asked):
+        name += "@" + asked.rsplit("@", 1)[1]
+    given = [k for k in ("tf", "tf_points", "volume_tf") if raycast and k in raycast]
+    if not given:
+        return name
+    return ("the TF of --raycast " + " ".join(f"{k}={raycast[k]}" if k == "tf" else k for k in given)
+            + f" over preset {name}")
+
+
 def _render_one_view(args, opts: dict, raycast) -> int:
     """``rcq render SCAN -o out.png``: read, check, render, said as the project's long work is (review112: a
     large scan's render said nothing until it was done): a bar at once where stderr is a terminal, and in a
@@ -570,7 +586,8 @@ def _render_one_view(args, opts: dict, raycast) -> int:
         img = rs.render_scan(prep, args.output, alpha=args.alpha, raycast=raycast)
         bar.update()
     h, w = img.shape[:2]
-    print(f"rendered {args.scene} ({prep.info['preset']}, azimuth {prep.settings.azimuth:g}, elevation "
+    said = _preset_said(prep, raycast, opts.get("preset"))
+    print(f"rendered {args.scene} ({said}, azimuth {prep.settings.azimuth:g}, elevation "
           f"{prep.settings.elevation:g}{_spacing_taken(prep, args)}) at {w}x{h} in {time.perf_counter() - t0:.3f} s "
           f"-> {args.output}")
     return 0
@@ -1081,8 +1098,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a scene or a scan to EXR, PNG or JPEG (or a turntable movie)")
     r.add_argument("scene", help="Mitsuba XML scene, a bundled scene's name (demo, iso, ...: rcq scenes; a folder "
                                  "of that name is ./NAME), or a "
-                                 "scan: .nii, .nii.gz, .hdr/.img, .mgz, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, .vtk, "
-                                 ".npy, .vol, a DICOM "
+                                 "scan: .nii, .nii.gz, .hdr/.img, .mgz, .mnc, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, "
+                                 ".vtk, .npy, .vol, a DICOM "
                                  ".dcm or folder, or raw voxels (with --shape and --dtype)")
     r.add_argument("-o", "--output", required=True,
                    help="output by extension: .exr (for an XML scene a .png is written beside it), .png, .jpg; "
@@ -1110,7 +1127,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_render)
 
     sc = sub.add_parser("scene", help="write the Mitsuba scene around a scan (XML, its data in data/ beside it)")
-    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .hdr/.img, .mgz, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, "
+    sc.add_argument("scan", help="a scan: .nii, .nii.gz, .hdr/.img, .mgz, .mnc, .nrrd, .nhdr, .mha, .mhd, .vti, .pvti, "
                                  ".vtk, .npy, .vol, a DICOM .dcm or folder, or raw voxels (--shape, --dtype)")
     sc.add_argument("-o", "--output", required=True, help="output .xml (the data goes to data/<name>.vol beside it)")
     sc.add_argument("--spp", type=_positive, default=None, help="samples per pixel written into the scene (default 1)")

@@ -14,6 +14,7 @@ Formats, by extension (a folder is a DICOM series):
                       NIfTI-2 and sheared affines (nibabel)
 ``.hdr`` (``.img``)   a NIfTI-1 or Analyze pair (SPM's), read as NIfTI (its ``.img`` or ``.img.gz`` given: the same)
 ``.mgz``, ``.mgh``    FreeSurfer's MGH (nibabel; placed by its vox2ras affine)
+``.mnc``              MINC 1 and 2 (nibabel, MINC 2 through h5py; placed by its affine, RAS+ mm)
 ``.nrrd``, ``.nhdr``  NRRD (SimpleITK)
 ``.mha``, ``.mhd``    MetaImage (SimpleITK)
 ``.vti``              VTK XML image data (:mod:`rcq.io.vtkfile`; VTK's frame taken as LPS)
@@ -76,7 +77,12 @@ DICOM_EXTENSIONS = (".dcm", ".ima")
 RAW_EXTENSIONS = (".raw", ".img", ".bin", ".dat")
 #: FreeSurfer's MGH format (``.mgz`` compressed): nibabel's reader, placed by its vox2ras affine
 MGH_EXTENSIONS = (".mgz", ".mgh")
-SCAN_EXTENSIONS = (SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + MGH_EXTENSIONS + (".npy", ".vol")
+#: MINC (the Montreal Neurological Institute's format: BrainWeb's phantoms, the MNI templates, CIVET): nibabel's reader,
+#: placed by its affine (MINC's world frame is RAS+ mm); MINC 2 files are HDF5 (nibabel reads them through h5py)
+MINC_EXTENSIONS = (".mnc",)
+#: the formats read by nibabel alone
+NIBABEL_EXTENSIONS = MGH_EXTENSIONS + MINC_EXTENSIONS
+SCAN_EXTENSIONS = (SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + NIBABEL_EXTENSIONS + (".npy", ".vol")
                    + RAW_EXTENSIONS)
 
 
@@ -372,14 +378,15 @@ def _nifti_affine(path: str):
             logger.disabled = disabled
         unit = img.header.get_xyzt_units()[0] if hasattr(img.header, "get_xyzt_units") else "mm"
         pixdim = None
-        if "pixdim" in img.header:  # as the file has it: nibabel's header check sets a 0 to 1 (on stderr only)
+        keys = img.header.keys() if hasattr(img.header, "keys") else ()  # a MINC header has no fields ('in' fails)
+        if "pixdim" in keys:  # as the file has it: nibabel's header check sets a 0 to 1 (on stderr only)
             from nibabel.openers import ImageOpener
 
             with ImageOpener(path) as fh:
                 pixdim = np.asarray(type(img.header).from_fileobj(fh, check=False)["pixdim"][1:4], np.float64)
     except Exception:  # noqa: BLE001 (ITK's reading stands)
         return None
-    codes = [int(img.header[k]) for k in ("qform_code", "sform_code") if k in img.header]
+    codes = [int(img.header[k]) for k in ("qform_code", "sform_code") if k in keys]
     if len(codes) == 2 and codes[1] > 0 and codes[0] > 0 and not np.any(affine[:3, :3]):
         # sform_code set, its matrix all zero (a converter that set the code alone): nibabel (FSL, SPM,
         # nilearn) takes the sform as it is, a zero affine; ITK's reader (3D Slicer's) finds no orthonormal
@@ -506,7 +513,7 @@ def _say_nonfinite(path: str, nan: int, inf: int, first, became: float = 0.0) ->
         how = "" if became == 0 else f"0, then the file's rescale, its scl_inter {became:g}; "
         # an MGH file (nibabel's) is read as a NIfTI file is: its NaN and Inf as ITK's NIfTI reader makes them
         said = ("as rcq reads a NIfTI file's (ITK's NIfTI reader makes them so)"
-                if path.lower().endswith(MGH_EXTENSIONS) else "as ITK's NIfTI reader makes them")
+                if path.lower().endswith(NIBABEL_EXTENSIONS) else "as ITK's NIfTI reader makes them")
         warnings.warn(f"scan {path!r} holds {what} voxels (first at voxel x,y,z={first}): read as {became:g}, "
                       f"{said} ({how}to render them otherwise, replace them first, e.g. "
                       "numpy.nan_to_num(data, nan=0, posinf=VALUE, neginf=VALUE))", stacklevel=4)
@@ -776,7 +783,8 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
         # nibabel's reason: a file cut short ("Expected 122880 bytes, got 73626 bytes ... could the file be
         # damaged?", "Compressed file ended before the end-of-stream marker") was "nibabel could not read it as MGH"
         why = " ".join(str(exc).split())[:300]
-        raise SceneError(f"scan {path!r} could not be read: {itk_message}" + (f" ({why})" if why else "")) from None
+        raise SceneError(f"scan {path!r} could not be read: {itk_message}" + (f" ({why})" if why else "")
+                         + _what_it_holds(path)) from None
     if arr.ndim == 5 and arr.shape[3] == 1:  # (x, y, z, 1, c): a vector field's components, as ITK reads them
         arr = arr[:, :, :, 0, :]
     if arr.ndim == 4:
@@ -819,9 +827,46 @@ def _read_nifti_sheared(path: str, itk_message: str, volume=None) -> Scan:
                          "no volume; fix the header's sform or qform" + (
                              " (nibabel: img.set_sform(affine, code=1), or set sform_code to 0 to place it by its "
                              "voxel sizes alone)" if said else ""))
-    fmt = next(e for e in NIFTI_EXTENSIONS + MGH_EXTENSIONS if path.lower().endswith(e)).lstrip(".")
+    fmt = next(e for e in NIFTI_EXTENSIONS + NIBABEL_EXTENSIONS if path.lower().endswith(e)).lstrip(".")
     return Scan(data=np.ascontiguousarray(arr.transpose(2, 1, 0)), spacing=spacing, origin=affine[:3, 3],
                 direction=affine[:3, :3] / spacing[None, :], source=path, format=fmt)
+
+
+def _read_minc(path: str, volume=None) -> Scan:
+    """A MINC file, read by nibabel (:func:`_read_nifti_sheared`: placed by its affine, the voxels scaled by its
+    image-min and image-max as nibabel scales them); a MINC 2 file (HDF5) needs h5py, which nibabel reads it
+    through: said, with the ways to get it read."""
+    with open(path, "rb") as fh:
+        hdf5 = fh.read(8) == b"\x89HDF\r\n\x1a\n"
+    if hdf5:
+        try:
+            import h5py  # noqa: F401
+        except ImportError:
+            name = os.path.basename(path)
+            raise SceneError(f"scan {path!r} is a MINC 2 file (HDF5), which nibabel reads through h5py, not "
+                             f"installed: pip install h5py; or convert it to MINC 1 (mincconvert {name} minc1.mnc) "
+                             f"or NIfTI (mnc2nii {name} scan.nii)") from None
+    said = f"nibabel could not read it as MINC {2 if hdf5 else 1}"
+    try:
+        import nibabel as nib
+
+        with _nibabel_said(path, quiet=True), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # scipy's netcdf: "Cannot close a netcdf_file opened with mmap=True"
+            shape = tuple(int(n) for n in nib.load(path).shape)
+    except Exception as exc:  # noqa: BLE001
+        raise SceneError(f"scan {path!r} could not be read: {said} ({' '.join(str(exc).split())[:300]})"
+                         + _what_it_holds(path)) from None
+    if len(shape) != 3:
+        # nibabel gives a 4D MINC file's axes in the file's order, time first, and its affine for three of them:
+        # picking volume K as the last axis (a NIfTI's time axis) would slice x
+        raise SceneError(f"scan {path!r} is a {len(shape)}D MINC file (sizes {shape}, in the file's order: time "
+                         "first); rcq reads 3D MINC files: extract one volume first (MINC's tools: mincreshape "
+                         f"-dimrange time=K,0 {os.path.basename(path)} one.mnc)")
+    if volume is not None:
+        raise SceneError(f"scan {path!r} is 3D: 'volume' (--volume) picks one volume of a 4D scan; leave it out")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Cannot close a netcdf_file")
+        return _read_nifti_sheared(path, said)
 
 
 def _nrrd_header(head: bytes):
@@ -924,6 +969,10 @@ def _warn_nrrd_space(path: str, fields: dict) -> None:
     import warnings
 
     space = fields.get("space", "").strip()
+    if not space and fields.get("space dimension", "").strip():
+        # review179: 'space dimension: 3' (NRRD's world space without a name) with space directions and an origin
+        # was placed as LPS without a word, where a named space without patient axes was said
+        space = f"space dimension: {fields['space dimension'].strip()}, no named space"
     if not space or space.lower() in _NRRD_PATIENT_SPACES:
         return
     mirrored = (" (a left-handed frame: read so, the scan is mirrored)" if "left-handed" in space.lower()
@@ -1231,8 +1280,14 @@ def _unreadable(path: str, said: str, full: str = "", native: str = "") -> str:
     except RuntimeError:
         from rcq.io.scene import not_xml_hint
 
-        hint = not_xml_hint(path, misnamed=True)  # e.g. a .nii that is gzip-compressed (a .nii.gz renamed)
-        return f"scan {path!r} could not be read{hint or ': ' + said}"
+        name = next((n for exts, n in _ITK_FORMATS if path.lower().endswith(exts)), None)
+        what = _what_it_holds(path)  # review179: an empty file, a web page saved as ct.nii.gz (gzipped or not)
+        hint = "" if what else not_xml_hint(path, misnamed=True)  # e.g. a .nii that is gzip-compressed
+        if not hint and name and "Unable to determine ImageIO reader" in said:
+            # ("sitk::ERROR: Unable to determine ImageIO reader for 'ct.nii.gz'" alone, before)
+            return (f"scan {path!r} could not be read: it is not a {name} file (ITK's {name} reader does not take "
+                    f"its header){what}")
+        return f"scan {path!r} could not be read{hint or ': ' + said}{what}"
     if "Bad direction" in full:  # ITK's "Bad direction, determinant is 0. Refusing to change direction ...",
         # its last line a row of the matrix: said as the file being truncated before
         n = reader.GetDimension()
@@ -1268,6 +1323,38 @@ def _unreadable(path: str, said: str, full: str = "", native: str = "") -> str:
     return (f"scan {path!r} could not be read: its header describes {'x'.join(map(str, size))} voxels ({need} "
             f"bytes) but they could not be read{where}: the file is truncated, or its data file missing or short "
             f"(ITK: {_native_line(native) or said})")
+
+
+#: the formats ITK reads by extension, named in a refusal of a file whose header none of its readers takes
+_ITK_FORMATS = ((NIFTI_EXTENSIONS + (".img", ".img.gz"), "NIfTI"), ((".nrrd", ".nhdr"), "NRRD"),
+                ((".mha", ".mhd"), "MetaImage"), ((".vtk",), "VTK legacy"))
+
+
+def _what_it_holds(path: str) -> str:
+    """``"; it is empty (0 bytes) ..."`` or ``"; it is an HTML page ..."``: what a file that its format's reader
+    refused holds, where it is one of the two things a failed copy or download leaves under the file's name;
+    empty otherwise."""
+    try:
+        size = os.path.getsize(path)
+        with open(path, "rb") as fh:
+            head = fh.read(512)
+    except OSError:
+        return ""
+    if size == 0:
+        return "; it is empty (0 bytes): a copy or download that did not finish? Get the file again"
+    if head.startswith(b"\x1f\x8b"):  # a .nii.gz: what the gzip stream holds
+        import gzip
+        import zlib
+
+        try:
+            with gzip.open(path, "rb") as fh:
+                head = fh.read(512)
+        except (OSError, EOFError, zlib.error):
+            return ""
+    if head.lstrip().lower().startswith((b"<!doctype html", b"<html")):
+        return ("; it is an HTML page, a web page saved under the file's name (a download that got a sign-in or "
+                "error page?): download the file itself again")
+    return ""
 
 
 def _native_line(native: str) -> str:
@@ -1317,9 +1404,9 @@ def _read_dicom_series(folder: str, member: str | None = None, volume: int | Non
         why = _undecodable(folder, member)
         if member is not None:
             raise SceneError(f"scan {member!r}: not a DICOM file that GDCM can read (no DICOM series in its folder)"
-                             f"{why}")
+                             f"{why or _what_it_holds(member)}")
         raise SceneError(f"folder {folder!r} holds no DICOM series"
-                         f"{why or _dicom_subfolders(folder) or _slice_stack(folder)}")
+                         f"{why or _dicom_subfolders(folder) or _slice_stack(folder) or _folder_hint(folder)}")
     if member is not None:
         mine = os.path.realpath(member)
         series = [s for s in series if mine in map(os.path.realpath, reader.GetGDCMSeriesFileNames(folder, s))]
@@ -1810,6 +1897,36 @@ def _slice_stack(folder: str) -> str:
     return ""
 
 
+#: the files that mark a folder as a Zarr store (v2: an array's .zarray, a group's .zgroup; v3: zarr.json)
+_ZARR_MARKS = (".zarray", ".zgroup", "zarr.json")
+
+
+def _folder_hint(folder: str) -> str:
+    """``"; it is a Zarr store ..."`` or ``"; it holds t1.nii.gz, a scan rcq reads: give that file"``: what a
+    folder given as a scan (read as a DICOM series) is where it is neither a series nor a stack of slices
+    (review179: "holds no DICOM series" alone, for a BIDS subject's anat/ folder holding its .nii.gz and .json,
+    or an (OME-)Zarr store); empty where neither."""
+    try:
+        names = sorted(os.listdir(folder))
+    except OSError:
+        return ""
+    if any(n in names for n in _ZARR_MARKS):
+        base = os.path.basename(os.path.normpath(folder))
+        return (f"; it is a Zarr store ({', '.join(n for n in _ZARR_MARKS if n in names)}), which rcq does not read: "
+                "save one 3D array of it as .npy indexed [x, y, z], np.save('scan.npy', np.asarray(A).transpose(2, "
+                f"1, 0)), with A = zarr.open({base!r}, mode='r') where the store is one array stored (z, y, x), or "
+                f"A = zarr.open({base!r}, mode='r')['0'][0, 0] for an OME-Zarr image's full resolution (its axes t, "
+                "c, z, y, x); then rcq render scan.npy --spacing X,Y,Z")
+    scans = [n for n in names if os.path.isfile(os.path.join(folder, n)) and n.lower().endswith(
+        SITK_EXTENSIONS + VTK_EXTENSIONS + NIBABEL_EXTENSIONS + (".npy", ".vol"))]
+    if scans:
+        shown = ", ".join(scans[:4]) + (f" and {len(scans) - 4} more" if len(scans) > 4 else "")
+        one = os.path.join(folder, scans[0])
+        return (f"; it holds {shown}, {'a scan' if len(scans) == 1 else 'scans'} rcq reads: give the file, "
+                f"not its folder (rcq render {one} ...)")
+    return ""
+
+
 def _bands(path: str) -> int:
     """How many channels the image ``path`` has (Pillow's bands; 1 where it cannot say; a palette image's 1)."""
     try:
@@ -2248,6 +2365,21 @@ def _read_vol(path: str, spacing=None) -> np.ndarray:
     return arr[..., 0]
 
 
+#: a raw file's layout in its name, as the Open SciVis Datasets (klacansky.com) and many pipelines name them:
+#: ``bonsai_256x256x256_uint8.raw``, ``ct_512x512x300_int16.raw``
+_NAMED_LAYOUT = re.compile(r"(\d+)x(\d+)x(\d+)[_.-]+(u?int(?:8|16|32|64)|float(?:16|32|64))(?![a-z0-9])",
+                           re.IGNORECASE)
+
+
+def _layout_in_name(path: str) -> tuple[str, str, str] | None:
+    """``("256x256x256 uint8", "256,256,256", "uint8")`` where the file's name gives its layout; None otherwise."""
+    m = _NAMED_LAYOUT.search(os.path.basename(path))
+    if m is None:
+        return None
+    x, y, z, kind = m.groups()
+    return f"{x}x{y}x{z} {kind.lower()}", f"{x},{y},{z}", kind.lower()
+
+
 def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> np.ndarray:
     if shape is None or dtype is None:  # (only raw's extensions come here: the others have readers of their own)
         from rcq.io.scene import not_xml_hint
@@ -2256,9 +2388,12 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
         if hint:
             raise SceneError(f"scan {path!r}: not a known format{hint}")
         missing = " and ".join(n for n, v in (("shape", shape), ("dtype", dtype)) if v is None)
+        named = _layout_in_name(path)
         raise SceneError(f"scan {path!r}: raw voxels ({', '.join(RAW_EXTENSIONS)}) need their layout, and its "
                          f"{missing} {'are' if ' and ' in missing else 'is'} missing: give the shape (X, Y, Z) and "
-                         "the dtype (e.g. --shape 256,256,128 --dtype int16)")
+                         + (f"the dtype; its name says {named[0]}: --shape {named[1]} --dtype {named[2]} (Python: "
+                            f"shape=({named[1]}), dtype={named[2]!r})" if named else
+                            "the dtype (e.g. --shape 256,256,128 --dtype int16)"))
     if byte_order not in (None, "little", "big"):
         raise SceneError(f"raw: 'byte_order' must be 'little' or 'big' (got {byte_order!r})")
     try:
@@ -2290,8 +2425,20 @@ def _read_raw(path: str, shape, dtype, byte_order: str | None, offset: int) -> n
     need = x * y * z * dt.itemsize
     have = os.path.getsize(path) - offset
     if have != need:
+        # review179: the numbers alone; a scanner's raw export often has a header before the voxels (the file 64
+        # bytes longer: --offset 64), or another slice count or voxel size than the one given
+        guess = []
+        if need < have < 2 * need:  # (a header smaller than the voxels)
+            guess.append(f"a header of {have - need} bytes before the voxels (--offset {offset + have - need}; "
+                         "Python: offset=...)")
+        per_slice = x * y * dt.itemsize
+        if have > 0 and have % per_slice == 0 and have // per_slice != z:
+            guess.append(f"{have // per_slice} slices of {x}x{y} (--shape {x},{y},{have // per_slice})")
+        sizes = {1: "uint8", 2: "int16", 4: "float32", 8: "float64"}
+        guess += [f"voxels of {n} bytes (--dtype {name} or another of that size)" for n, name in sizes.items()
+                  if n != dt.itemsize and x * y * z * n == have]
         raise SceneError(f"raw {path!r}: shape {x}x{y}x{z} of {dt.name} needs {need} bytes after an offset of "
-                         f"{offset}, but the file has {have}")
+                         f"{offset}, but the file has {have}" + (f": {'; or '.join(guess)}?" if guess else ""))
     return np.fromfile(path, dtype=dt, offset=offset).reshape(z, y, x).astype(dt.newbyteorder("="))
 
 
@@ -2579,7 +2726,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
 
         path = collection_member(path)
         low = path.lower()
-    if os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + MGH_EXTENSIONS
+    if os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + NIBABEL_EXTENSIONS
                                                          + (".npy", ".vol")):
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
                                    ("byte_order", byte_order is not None), ("offset", bool(offset))) if v]
@@ -2587,7 +2734,7 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
             raise SceneError(f"scan {path!r} carries its own voxel layout; {', '.join(map(repr, raw_only))} "
                              "describe raw files")
     if volume is not None and not (os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS
-                                                                                     + MGH_EXTENSIONS)):
+                                                                                     + NIBABEL_EXTENSIONS)):
         raise SceneError(f"scan {path!r}: 'volume' (--volume) picks one volume of a 4D NIfTI, NRRD or MetaImage "
                          "file or DICOM series; leave it out")
     if os.path.isdir(path):
@@ -2596,6 +2743,10 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path, volume=volume)
     elif low.endswith(MGH_EXTENSIONS):
         scan = _read_nifti_sheared(path, "nibabel could not read it as MGH", volume)
+    elif low.endswith(MINC_EXTENSIONS):
+        # review179: "scene file 'brainweb.mnc' is not valid XML", a MINC 2 file's "it is an HDF5 file: save the
+        # volume as .npy" (its placement lost)
+        scan = _read_minc(path, volume)
     elif low.endswith((".vti", ".pvti")):  # .pvti: ParaView's parallel image, its pieces' .vti files
         from rcq.io.vtkfile import read_vti
 
@@ -2700,7 +2851,8 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         with open(path, "rb") as fh:
             if fh.read(6) != b"\x93NUMPY":  # else NumPy reads any other bytes as a pickle and says to allow it
                 raise SceneError(f"scan {path!r} is not a NumPy .npy file (it does not begin with the .npy magic "
-                                 "string); write the volume with numpy.save, indexed [x, y, z]")
+                                 "string)" + (_what_it_holds(path)
+                                              or "; write the volume with numpy.save, indexed [x, y, z]"))
         try:
             arr = np.load(path, allow_pickle=False)
         except ValueError as exc:  # object arrays (pickles), a file that is not .npy
