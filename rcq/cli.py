@@ -861,8 +861,14 @@ def cmd_study(args) -> int:
     _start(args)
     from rcq.analysis import progress
 
+    scene = None if args.scene is None else _scene_file(args.scene)  # as sweep's (a scan: its scene first)
     res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=_say(args), workers=args.workers,
-                    scheduler=args.scheduler, notice=progress.say)  # a section redone, and why: said under -q
+                    scheduler=args.scheduler, notice=progress.say,  # a section redone, and why: said under -q
+                    scene=scene, defines=_defines(args.define), res=args.res)
+    if scene is not None:
+        print(f"{len(res['sections'])} sections of {os.path.basename(scene)}; {time_said(res)} -> "
+              f"{args.output}/index.html, results.json")
+        return 0
     bad = [c for c in res["claims"] if c["agree"] == "no"]
     print(f"{len(res['claims'])} claims, {len(bad)} not reproduced; {time_said(res)} -> "
           f"{args.output}/index.html, results.json")
@@ -1139,8 +1145,18 @@ def build_parser() -> argparse.ArgumentParser:
     _cluster(w)
     w.set_defaults(func=cmd_sweep)
 
-    st = sub.add_parser("study", help="the report's experiments as one illustrated report (index.html)")
+    st = sub.add_parser("study", help="the report's experiments as one illustrated report (index.html); with a "
+                                      "SCENE, its order, interpolation, samples and bits as speed against error")
+    st.add_argument("scene", nargs="?", default=None, metavar="SCENE",
+                    help="your Mitsuba XML scene (or a bundled scene's name): its study (classification order and "
+                         "samples per voxel, interpolation, buffer bits; each image's error and time) in place of "
+                         "the report's on the bundled scenes; a scan: write its scene first (rcq scene)")
     st.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
+    st.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE",
+                    help="with SCENE: fill the scene's <default name=...>")
+    st.add_argument("--res", type=_positive, default=None,
+                    help="with SCENE: the film's longer side in pixels, its aspect ratio kept (default 48 with "
+                         "--quick, else 192)")
     st.add_argument("--quick", action="store_true", help="small images and fewer settings (under 3 minutes)")
     st.add_argument("--fresh", action="store_true",
                     help="redo every section (by default sections finished before with the same key, "

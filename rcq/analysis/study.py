@@ -31,6 +31,7 @@ from rcq import scenes
 from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, no_space
 from rcq.io import images as io
 from rcq.io.scene import load_scene, render
+from rcq.options import COMPOSITINGS, INTERPOLATIONS, ORDERS
 
 
 def _scene(name: str) -> str:
@@ -45,12 +46,30 @@ def _img(name, **d):
 
 
 class Study:
-    def __init__(self, out_dir: str, quick: bool, progress=print):
+    """The report's sections on the bundled scenes (``scene`` None: :data:`SECTIONS`), or the study of one
+    scene of the user's (``scene``, its ``defines``; :data:`SCENE_SECTIONS`: classification order and samples,
+    interpolation, buffer bits, each as speed against error with its pictures), its film's longer side ``res``
+    pixels (default 48 quick, 192 full)."""
+
+    def __init__(self, out_dir: str, quick: bool, progress=print, scene: str | None = None, defines=None,
+                 res: int | None = None):
         self.out, self.quick, self.progress = out_dir, quick, progress
-        self.res = 48 if quick else 192
+        self.res = int(res) if res is not None else 48 if quick else 192
+        self.scene_path = None if scene is None else os.path.abspath(scene)
+        self.defines = {k: str(v) for k, v in (defines or {}).items()}
+        self.sections = SECTIONS if scene is None else SCENE_SECTIONS
         self.results: dict = {"quick": quick, "res": self.res, "sections": {}, "claims": []}
+        if scene is not None:
+            self.results.update(scene=os.path.realpath(scene), defines=self.defines)
+        self._loaded = None
         self.t0 = time.perf_counter()
         os.makedirs(out_dir, exist_ok=True)
+
+    def key(self, name: str) -> dict:
+        """What section ``name``'s results depend on (its checkpoint is kept while this is the same)."""
+        if self.scene_path is None:
+            return section_key(name, self.quick)
+        return scene_section_key(self.scene_path, self.defines, self.res, name, self.quick)
 
     # -- helpers -----------------------------------------------------------
     def strip(self, name, images, titles, columns=None, linear=None):
@@ -374,6 +393,167 @@ class Study:
                    f"{e0['alpha_hist']:.3f} -> {e1['alpha_hist']:.3f}",
                    "yes" if drop > 10 and e1["alpha_hist"] < e0["alpha_hist"] / 2 else "no")
 
+    def expected_cost(self, name: str) -> float:
+        """Section ``name``'s expected cost, for the time left (:func:`_run_sections`, which fits this run's pace to
+        it): a section of the report's study, the seconds it took in a measured run (:data:`SECTION_SECONDS`); one
+        of a scene study, the seconds its settings are expected to take (:meth:`setting_cost`, summed)."""
+        if self.scene_path is None:
+            return float(SECTION_SECONDS["quick" if self.quick else "full"].get(name, 1.0))  # (a test's own: 1)
+        _, base, physical = self.user_scene()
+        mode = "quick" if self.quick else "full"
+        if name == "samples":
+            return (1 if physical else len(ORDERS)) * sum(map(self.setting_cost, SCENE_RATES[mode])) + \
+                self.setting_cost(REFERENCE["samples_per_voxel"], timed=False)
+        if name == "interpolation":
+            return 0.0 if physical else \
+                len(INTERPOLATIONS) * sum(map(self.setting_cost, SCENE_INTERPOLATION_RATES[mode]))
+        return len(COMPOSITINGS) * (1 + len(SCENE_BITS[mode])) * self.setting_cost(float(base.samples_per_voxel))
+
+    def setting_cost(self, f: float, timed: bool = True) -> float:
+        """The seconds a setting of a scene study is expected to take at ``f`` samples per voxel: its kernel's
+        compilation, :data:`COMPILE_S`, and its renders (the first, and warm ones for at least
+        :data:`rcq.analysis.sweep.WARM_SECONDS`, 3 to 5 of them: 5 counted; ``timed=False``: one) of the film's
+        pixels times the voxels across the largest grid times f samples at :data:`SAMPLES_PER_S`. A guess made
+        before any render: the time left fits this run's own pace to it."""
+        from rcq.analysis.sweep import WARM_SECONDS
+
+        scene = self.user_scene()[0]
+        if getattr(self, "_samples_per_f", None) is None:
+            import mitsuba as mi
+
+            w, h = (int(v) for v in scene.sensors()[0].film().crop_size())
+            grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
+            self._samples_per_f = w * h * max(max(g.resolution) for g in grids)
+        render_s = self._samples_per_f * max(float(f), 0.5) / SAMPLES_PER_S
+        return COMPILE_S + (max(WARM_SECONDS, 5 * render_s) + render_s if timed else render_s)
+
+    # -- the study of a user's scene ------------------------------------------
+    def user_scene(self):
+        """``(scene, base options, physical)``: the user's scene loaded once at ``self.res`` and the raycast options
+        its renders start from (its own raycast's; another integrator's scene: raycast's defaults, physical mode)."""
+        if self._loaded is None:
+            self._loaded = study_scene(self.scene_path, self.defines, self.res, self.progress)
+        return self._loaded
+
+    def _raycast(self, **changes):
+        import mitsuba as mi
+
+        _, base, _ = self.user_scene()
+        integrator = mi.load_dict({"type": "raycast"})
+        integrator.renderer.options = base.with_(**changes)
+        return integrator
+
+    def _timed(self, **changes):
+        """``(image, first, warm)``: the user's scene with raycast's options ``changes``, timed as a sweep's."""
+        from rcq.analysis.sweep import _render_twice
+
+        scene = self.user_scene()[0]
+        return _render_twice(scene, None, 0, self._raycast(**changes))
+
+    def _reference(self):
+        scene, base, _ = self.user_scene()
+        if getattr(self, "_ref", None) is None:
+            self._ref = io.colour(render(scene, integrator=self._raycast(**REFERENCE), seed=0)).astype(np.float64)
+        return self._ref
+
+    def samples(self):
+        """Classification order and samples per voxel: each setting's error against the reference and its time."""
+        from rcq.analysis.plots import rate_error_plot
+
+        _, base, physical = self.user_scene()
+        ref = self._reference()
+        rates = SCENE_RATES["quick" if self.quick else "full"]
+        orders = ("post",) if physical else ORDERS
+        imgs, titles = [], []
+        rmse, max_lsb, seconds, first_s = {}, {}, {}, {}
+        for order in orders:
+            rmse[order], max_lsb[order], seconds[order], first_s[order] = [], [], [], []
+            for f in rates:
+                img, first, warm = self._timed(order=order, samples_per_voxel=float(f))
+                err = io.colour(img).astype(np.float64) - ref
+                rmse[order].append(float(np.sqrt(np.mean(err**2))))
+                max_lsb[order].append(float(np.abs(err).max() * 255.0))
+                seconds[order].append(warm)
+                first_s[order].append(first)
+                imgs.append(img)
+                titles.append(f"{order}, f = {f:g}: {warm:.3f} s")
+        strip = self.strip("samples.png", imgs, titles, columns=len(rates))
+        curve = "samples_speed_vs_error.png"
+        rate_error_plot(rates, {o: [max(e, 1e-9) for e in v] for o, v in rmse.items()},
+                        os.path.join(self.out, curve), seconds=seconds)
+        fastest = {f"{t:g}": fastest_within(rates, rmse, seconds, t / 255.0) for t in (1.0, 0.25)}
+        what = "post only: physical mode (tf='none') has no classification" if physical else \
+            "post (resample, then classify), pre (classify, then resample), preintegrated"
+        self.section("samples", "Classification order and samples per voxel: speed against error",
+                     f"{what}, at f = {', '.join(f'{f:g}' for f in rates)}; each image's error against "
+                     f"{reference_said()} of the scene's own options, and its seconds a frame (the median of warm "
+                     "renders, as a sweep times them; the first, with tracing and compiling, in first_s).",
+                     [(strip, "each row an order, each column a rate"),
+                      (curve, "RMSE against the rate (left) and against the seconds a frame (right)")],
+                     {"rates": rates, "orders": list(orders), "rmse": rmse, "max_lsb": max_lsb, "seconds": seconds,
+                      "first_s": first_s, "reference": dict(REFERENCE), "fastest_within_rmse_lsb": fastest})
+        for t, best in fastest.items():
+            self.claim(f"the quickest setting whose RMSE is within {t} LSB", best_said(best), "-")
+
+    def interpolation(self):
+        """Pre-classified colours interpolated trilinearly against Goss's (opacity-weighted): their errors."""
+        _, base, physical = self.user_scene()
+        if physical:
+            self.section("interpolation", "Interpolation of classified colours (not applicable)",
+                         "Physical mode (tf='none') classifies nothing: there are no classified colours to "
+                         "interpolate (order='pre' needs a transfer function).", [], {"applicable": False})
+            return
+        ref = self._reference()
+        rates = SCENE_INTERPOLATION_RATES["quick" if self.quick else "full"]
+        imgs, titles, rows = [], [], []
+        for f in rates:
+            for interp in INTERPOLATIONS:
+                img, first, warm = self._timed(order="pre", interpolation=interp, samples_per_voxel=float(f))
+                err = io.colour(img).astype(np.float64) - ref
+                rows.append({"interpolation": interp, "f": f, "rmse": float(np.sqrt(np.mean(err**2))),
+                             "max_lsb": float(np.abs(err).max() * 255.0), "seconds": warm, "first_s": first})
+                imgs.append(img)
+                titles.append(f"pre + {interp}, f = {f:g}: RMSE {rows[-1]['rmse']:.3g}")
+        name = self.strip("interpolation.png", imgs, titles, columns=len(INTERPOLATIONS))
+        self.section("interpolation", "Interpolation of classified colours: trilinear against Goss",
+                     f"order='pre' at f = {', '.join(f'{f:g}' for f in rates)}; each image's error against "
+                     f"{reference_said()}.", [(name, "each row a rate: trilinear, Goss")],
+                     {"applicable": True, "rows": rows, "reference": dict(REFERENCE)})
+        best = min(rows, key=lambda r: (r["rmse"], r["seconds"]))
+        self.claim("the interpolation of pre-classified colours nearer the reference",
+                   f"{best['interpolation']} (RMSE {best['rmse']:.3g} at f = {best['f']:g})", "-")
+
+    def bits(self):
+        """The accumulation buffer's bits: each setting's error against the float buffer, and its time."""
+        from rcq.analysis.plots import error_vs_bits_plot
+
+        _, base, _ = self.user_scene()
+        bits = SCENE_BITS["quick" if self.quick else "full"]
+        curves, seconds = {}, {}
+        for comp in COMPOSITINGS:
+            exact = io.colour(self._timed(compositing=comp)[0]).astype(np.float64)
+            mx, mean, secs = [], [], []
+            for b in bits:
+                img, _, warm = self._timed(compositing=comp, accumulation_bits=b)
+                err = np.abs(io.colour(img).astype(np.float64) - exact) * 255.0
+                mx.append(float(err.max()))
+                mean.append(float(err.mean()))
+                secs.append(warm)
+            curves[comp] = {"bits": bits, "max": mx, "mean": mean}
+            seconds[comp] = secs
+        name = "bits_error.png"
+        error_vs_bits_plot(curves, os.path.join(self.out, name))
+        within = {c: next((b for b, m in zip(bits, v["max"], strict=True) if m <= 1.0), None)
+                  for c, v in curves.items()}
+        self.section("bits", "Accumulation buffer bits: error against float",
+                     f"The scene's own options at f = {base.samples_per_voxel:g}, both compositing orders; each "
+                     "fixed-point buffer's error against the float buffer's image, in 8-bit LSBs.",
+                     [(name, "max and mean error against the buffer's bits")],
+                     {"bits": curves, "seconds": seconds, "max_within_1_lsb_from_bits": within})
+        for comp, b in within.items():
+            self.claim(f"the fewest buffer bits ({comp}) within one LSB of float", "none tried" if b is None else
+                       f"{b} bits", "-")
+
     # -- output --------------------------------------------------------------
     def write(self):
         # The time the results took to compute (kept sections count their own time), and this run's.
@@ -468,15 +648,24 @@ def render_html(results: dict) -> str:
              "img{max-width:100%}table{border-collapse:collapse}td,th{border:1px solid #999;padding:4px 8px;"
              "font-size:90%;vertical-align:top}pre{background:#f4f4f4;padding:6px;overflow:auto;font-size:80%}"
              "</style></head><body>",
-             "<h1>rcq study: HPL-96-130 reproduced</h1>",
-             f"<p>{'Quick run' if results['quick'] else 'Full run'}, images {results['res']}&sup2;, "
+             "<h1>rcq study: HPL-96-130 reproduced</h1>" if "scene" not in results else
+             f"<h1>rcq study of {e(os.path.basename(results['scene']))}</h1><p>{e(results['scene'])}"
+             + (f", -D {e(' '.join(f'{k}={v}' for k, v in results['defines'].items()))}" if results.get("defines")
+                else "") + "</p>",
+             f"<p>{'Quick run' if results['quick'] else 'Full run'}, images {results['res']}&sup2;"
+             f"{' (the longer side)' if 'scene' in results else ''}, "
              f"computed in {e(time_said(results))}. Every number below is in "
-             "<code>results.json</code>.</p>",
-             "<h2 id='claims'>The report says / we measure / agree?</h2><table><tr><th>the report says</th>"
-             "<th>we measure</th><th>agree?</th></tr>"]
-    for c in results["claims"]:
-        parts.append(f"<tr class='claim'><td>{e(c['report'])}</td><td>{e(c['measured'])}</td>"
-                     f"<td>{e(c['agree'])}</td></tr>")
+             "<code>results.json</code>.</p>"]
+    if "scene" in results:  # a user's scene: what was measured, no report to agree with
+        parts.append("<h2 id='claims'>What this scene measures</h2><table><tr><th>question</th><th>answer</th></tr>")
+        for c in results["claims"]:
+            parts.append(f"<tr class='claim'><td>{e(c['report'])}</td><td>{e(c['measured'])}</td></tr>")
+    else:
+        parts.append("<h2 id='claims'>The report says / we measure / agree?</h2><table><tr><th>the report says</th>"
+                     "<th>we measure</th><th>agree?</th></tr>")
+        for c in results["claims"]:
+            parts.append(f"<tr class='claim'><td>{e(c['report'])}</td><td>{e(c['measured'])}</td>"
+                         f"<td>{e(c['agree'])}</td></tr>")
     parts.append("</table>")
     for key, sec in results["sections"].items():
         parts.append(f"<h2 id='{e(key)}'>{e(sec['title'])}</h2><p>{e(sec['text'])}</p>")
@@ -487,6 +676,97 @@ def render_html(results: dict) -> str:
         parts.append(f"<details><summary>numbers</summary><pre>{e(numbers)}</pre></details>")
     parts.append("</body></html>")
     return "\n".join(parts)
+
+
+#: each section's seconds in a measured run of the report's study (review180: 16 Dec, 2-core machine shared at a
+#: load of 6 to 8, the kernel cache warm: --quick 84 s, full 275 s; BENCHMARKS.md), its expected cost for the time
+#: left (:meth:`Study.expected_cost`)
+SECTION_SECONDS = {"quick": {"sampling": 9.7, "thin_window": 1.7, "view": 4.0, "precision": 16.0, "selfocc": 1.5,
+                             "real_volume": 13.2, "preintegration": 16.2, "error_target": 6.9, "volpath": 7.5,
+                             "fit": 7.0},
+                   "full": {"sampling": 24.3, "thin_window": 2.1, "view": 8.0, "precision": 14.1, "selfocc": 3.6,
+                            "real_volume": 12.4, "preintegration": 16.7, "error_target": 16.1, "volpath": 75.1,
+                            "fit": 102.9}}
+#: a scene study's guess of a setting's compilation (seconds) and of raycast's pace (samples a second; BENCHMARKS.md:
+#: 246-251 M samples/s idle on 2 cores), for the time left (:meth:`Study.setting_cost`)
+COMPILE_S = 0.3
+SAMPLES_PER_S = 2.5e8
+#: the sections of a study of the user's own scene (``rcq study SCENE -o DIR``)
+SCENE_SECTIONS = ("samples", "interpolation", "bits")
+#: a scene study's rates (samples per voxel), of its interpolation section, and its buffer bits
+SCENE_RATES = {"quick": [0.5, 1, 2, 4, 8], "full": [0.5, 1, 2, 4, 8, 16, 32]}
+SCENE_INTERPOLATION_RATES = {"quick": [1, 4], "full": [1, 2, 4, 8]}
+SCENE_BITS = {"quick": [6, 8, 12, 16], "full": [6, 8, 10, 12, 14, 16, 20]}
+#: the reference of a scene study's errors: the scene's own options at these
+REFERENCE = {"order": "post", "samples_per_voxel": 64.0}
+
+
+def reference_said() -> str:
+    return ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in REFERENCE.items())
+
+
+def fastest_within(rates, rmse: dict, seconds: dict, target: float) -> dict | None:
+    """The setting (order, f, seconds, RMSE) of the fewest warm seconds whose RMSE is at most ``target``;
+    None where none is."""
+    best = None
+    for order, errs in rmse.items():
+        for f, e, s in zip(rates, errs, seconds[order], strict=True):
+            if e <= target and (best is None or s < best["seconds"]):
+                best = {"order": order, "f": f, "seconds": s, "rmse": e}
+    return best
+
+
+def best_said(best: dict | None) -> str:
+    if best is None:
+        return "none of the settings tried"
+    return f"{best['order']}, f = {best['f']:g}: {best['seconds']:.3g} s a frame (RMSE {best['rmse']:.3g})"
+
+
+def study_scene(path: str, defines: dict, res: int, notice=None):
+    """``(scene, options, physical)`` for a study of the user's scene (:class:`Study`), refused with a
+    :class:`~rcq.errors.SceneError` naming what is missing where it cannot be studied: a scene without a medium
+    (nothing to ray-cast), physical mode (tf='none') without an emitter (every pixel 0)."""
+    import mitsuba as mi
+
+    from rcq.io.scene import integrator_name, load_scene_with
+
+    scene = load_scene_with(path, defines, size=res)
+    renderer = getattr(scene.integrator(), "renderer", None)
+    name = os.path.basename(path)
+    if renderer is None:
+        renderer = mi.load_dict({"type": "raycast"}).renderer
+        (notice or print)(f"study: {name}'s integrator is {integrator_name(scene.integrator())}: studied with "
+                          "raycast in physical mode (tf='none'), its defaults")
+    try:
+        grids = renderer.grids(scene)
+    except SceneError as exc:
+        raise SceneError(f"study: {name} cannot be studied: {exc}") from None
+    if not grids:
+        raise SceneError(f"study: {name} has no medium to ray-cast: add a shape with a 'null' BSDF whose "
+                         "'interior' is a 'heterogeneous' medium")
+    options = renderer.options
+    if options.physical and not scene.emitters():
+        raise SceneError(f"study: {name} renders in physical mode (tf='none': the light of the scene's emitters "
+                         "through the medium) but has no <emitter>: every pixel would be 0 and every setting "
+                         "exact; add one (e.g. <emitter type=\"constant\"/>), or give its raycast a transfer "
+                         "function (tf='linear' with tf_points, 'window' or 'levoy')")
+    return scene, options, options.physical
+
+
+def scene_section_key(path: str, defines: dict, res: int, name: str, quick: bool) -> dict:
+    """:func:`section_key` of a study of the user's scene: its file and every file it loads (their content),
+    its defines and the film's size."""
+    import mitsuba as mi
+
+    from rcq.analysis.provenance import code_version, file_digest
+    from rcq.io.scene import scene_files
+
+    files = {os.path.basename(path): file_digest(path)}
+    for f in scene_files(path, defines):
+        if os.path.isfile(f):
+            files[os.path.relpath(f, os.path.dirname(path))] = file_digest(f)
+    return {"rcq": code_version(), "variant": mi.variant(), "quick": quick, "section": name, "files": files,
+            "scene": os.path.realpath(path), "defines": dict(sorted(defines.items())), "res": int(res)}
 
 
 SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration",
@@ -525,7 +805,8 @@ def run_section(spec: dict) -> dict:
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="rcq-study-") as tmp:
-        study = Study(tmp, spec["quick"], progress=lambda line: None)
+        study = Study(tmp, spec["quick"], progress=lambda line: None, scene=spec.get("scene"),
+                      defines=spec.get("defines"), res=spec.get("res"))
         t0 = time.perf_counter()
         getattr(study, spec["name"])()
         seconds = time.perf_counter() - t0
@@ -593,7 +874,8 @@ def section_files(out_dir: str, section: dict) -> dict:
 
 @io.one_run_at_a_time("study")  # one study at a time in a folder (review31)
 def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print,
-              workers: int | None = None, scheduler: str | None = None, _lock=None, notice=None) -> dict:
+              workers: int | None = None, scheduler: str | None = None, _lock=None, notice=None,
+              scene: str | None = None, defines=None, res: int | None = None) -> dict:
     """Run every section; a section finished before (its checkpoint in
     ``DIR/.sections/``, whose key, :func:`section_key`, equals this run's) is
     kept, not redone, so an interrupted study resumes where it stopped; one
@@ -602,15 +884,30 @@ def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progres
     as Dask tasks (:mod:`rcq.analysis.distribute`), each written here as it
     finishes. ``notice``: where a redone section's line goes (it says why its
     stored result was not kept: a finding, said under ``rcq study -q`` too,
-    review127); ``progress`` where None."""
+    review127); ``progress`` where None. ``scene``: the study of that scene (with its ``defines``, its film's
+    longer side ``res`` pixels) in place of the report's on the bundled scenes (:data:`SCENE_SECTIONS`); one
+    it cannot study (:func:`study_scene`) is refused before the folder is touched."""
     from rcq.analysis import distribute
 
+    if res is not None and scene is None:
+        raise OptionError("study: --res sets the film of a study of your scene (rcq study SCENE -o DIR --res N); "
+                          "the report's study renders its bundled scenes at its own sizes")
+    if defines and scene is None:
+        raise OptionError("study: -D fills the defaults of your scene (rcq study SCENE -o DIR -D NAME=VALUE); the "
+                          "report's study renders its bundled scenes with their own")
+    if res is not None and not 1 <= int(res) <= 4096:
+        raise OptionError(f"study: --res must lie in [1, 4096] pixels (got {res})")
     distribute.check_flags(workers, scheduler)
     distribute.reach(scheduler)  # before .sections/ is made (review61)
     ckpt_dir = os.path.join(out_dir, ".sections")
     _claim_folder(out_dir, ckpt_dir)
     _refuse_in_the_way(out_dir)
-    study = Study(out_dir, quick, progress)
+    loaded = None
+    if scene is not None:  # a scene it cannot study refused before the folder is made
+        loaded = study_scene(scene, defines or {}, res if res is not None else 48 if quick else 192,
+                             progress if notice is None else notice)
+    study = Study(out_dir, quick, progress, scene=scene, defines=defines, res=res)
+    study._loaded = loaded
     # a local cluster (--workers N) started before the folder is touched (review68: --fresh removed every
     # checkpoint, then "Cluster failed to start"; without it, .sections/ was made)
     if os.path.isdir(out_dir):  # a run writing there refuses this one now, not after a cluster's start
@@ -638,12 +935,13 @@ def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, schedu
         shutil.rmtree(ckpt_dir)
     os.makedirs(ckpt_dir, exist_ok=True)
     seconds, done, kept = {}, {}, []
+    names = study.sections
 
     def pending():
         """The sections to run (k, name, checkpoint, key, why), one at a time; the kept ones reported."""
-        for k, name in enumerate(SECTIONS, 1):
+        for k, name in enumerate(names, 1):
             ckpt = os.path.join(ckpt_dir, f"{name}-{'quick' if quick else 'full'}.json")
-            key = section_key(name, quick)
+            key = study.key(name)
             saved = None
             if os.path.isfile(ckpt):
                 try:
@@ -656,7 +954,7 @@ def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, schedu
             if saved is not None and saved.get("key") == key and not replaced:
                 done[name] = (saved["section"], saved["claims"], float(saved.get("seconds", 0.0)))
                 kept.append(name)
-                progress(f"[{k}/{len(SECTIONS)}] {saved['section']['title']}: done before, kept")
+                progress(f"[{k}/{len(names)}] {saved['section']['title']}: done before, kept")
                 continue
             redo = "" if saved is None else " (redone: its figures were replaced, by a run in the other mode?)" \
                 if replaced else f" (redone: {', '.join(differences(saved.get('key'), key))} changed)"
@@ -667,7 +965,7 @@ def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, schedu
                     os.remove(os.path.join(out_dir, stale))
             yield k, name, ckpt, key, redo
 
-    def store(k, name, ckpt, key, redo, section, claims, took):
+    def store(k, name, ckpt, key, redo, section, claims, took, left=""):
         # Stored as it is shown: strict JSON (a kept section reads back the values a fresh one writes)
         section, claims = finite_section(section), finite_json(claims)
         with io.atomic_path(ckpt, ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
@@ -675,52 +973,74 @@ def _run_study(study, out_dir, ckpt_dir, quick, fresh, progress, workers, schedu
                        "files": section_files(out_dir, section)}, fh, allow_nan=False, default=float)
         done[name] = (section, claims, took)
         # Reported once its checkpoint is on disk: a section announced done is never redone.
-        (notice if redo and notice is not None else progress)(f"[{k}/{len(SECTIONS)}] {section['title']} "
-                                                              f"({took:.0f} s){redo}")
+        (notice if redo and notice is not None else progress)(f"[{k}/{len(names)}] {section['title']} "
+                                                          f"({took:.0f} s){redo}{left}")
 
     try:
         _run_sections(study, pending, store, quick, workers, scheduler, out_dir, started)
     except BaseException as exc:  # Ctrl-C, a full disk: say what is stored (a rerun keeps it)
         if no_space(exc):
-            raise RcqError(f"study: no space left on the device of {out_dir!r}: {len(done)} of {len(SECTIONS)} "
+            raise RcqError(f"study: no space left on the device of {out_dir!r}: {len(done)} of {len(names)} "
                            "sections stored; free some space and run the same command again to resume (those "
                            "stored are kept)") from None
         if interruption(exc) is None:
             raise
-        raise Interrupted(f"{len(done)} of {len(SECTIONS)} sections stored in {ckpt_dir}; the page is written once "
+        raise Interrupted(f"{len(done)} of {len(names)} sections stored in {ckpt_dir}; the page is written once "
                           "all are done: run the same command again to resume (those stored are kept)") from exc
-    # Sections and claims in the order of SECTIONS, whichever finished first.
+    # Sections and claims in the order of the study's sections, whichever finished first.
     study.results["sections"], study.results["claims"] = {}, []
-    for name in SECTIONS:
+    for name in names:
         section, claims, seconds[name] = done[name]
         study.results["sections"][name] = section
         study.results["claims"].extend(claims)
     study.results["section_seconds"] = seconds
     # what the page's time says (time_said): the sections kept, and whether the others ran side by side
     study.results["kept_sections"] = kept
-    study.results["side_by_side"] = bool(workers is not None or scheduler) and len(kept) < len(SECTIONS)
+    study.results["side_by_side"] = bool(workers is not None or scheduler) and len(kept) < len(names)
     study.write()
     return study.results
 
 
 def _run_sections(study, pending, store, quick, workers, scheduler, out_dir, started=None) -> None:
-    """The sections ``pending()`` yields, run here or as Dask tasks, each stored as it finishes."""
+    """The sections ``pending()`` yields, run here or as Dask tasks, each stored as it finishes, its line
+    saying the time the rest take: each section left by its expected cost (:meth:`Study.expected_cost`) at
+    this run's pace, fitted as a sweep's (:func:`rcq.analysis.sweep.cost_time_left`, review174; before
+    review180 the study said no time left, its sections taking 1 s to 40 s each)."""
     from rcq.analysis import distribute
     from rcq.analysis import progress as bars
+    from rcq.analysis.sweep import cost_time_left
 
+    n = len(study.sections)
+    todo = list(pending())  # (the kept ones said first: the time left is of the sections to run)
+    costs = [study.expected_cost(t[1]) for t in todo]
+    took, took_costs, left = [], [], ""
     if workers is None and not scheduler:
-        for k, name, ckpt, key, redo in pending():
+        for i, (k, name, ckpt, key, redo) in enumerate(todo):
             n_claims = len(study.results["claims"])
             t0 = time.perf_counter()
-            with bars.counting(f"[{k}/{len(SECTIONS)}] {name}"):
+            with bars.counting(f"[{k}/{n}] {name}") as bar:
+                if left:  # the time the sections from this one on take, as said at the last one's end
+                    bar.set_postfix_str(left[2:])
                 getattr(study, name)()
+            took.append(time.perf_counter() - t0)
+            took_costs.append(costs[i])
+            left = cost_time_left(took, took_costs, costs[i + 1:])
             store(k, name, ckpt, key, redo, study.results["sections"][name], study.results["claims"][n_claims:],
-                  time.perf_counter() - t0)
+                  took[-1], left)
     else:
-        todo = list(pending())
         started = started if started is not None else distribute.Started(workers, scheduler)
-        with started as ex, bars.bar(len(todo), "study", unit="section") as bar:
-            for i, out in ex.run(run_section, [{"name": t[1], "quick": quick} for t in todo]):
+        specs = [{"name": t[1], "quick": quick, "scene": study.scene_path, "defines": study.defines,
+                  "res": study.res if study.scene_path is not None else None} for t in todo]
+        finished, t_last = set(), time.perf_counter()
+        with started as ex, bars.bar(len(todo), "study", unit="section", eta=False) as bar:
+            for i, out in ex.run(run_section, specs):
                 _write_files(out_dir, out["files"])
-                store(*todo[i], out["section"], out["claims"], out["seconds"])
+                now = time.perf_counter()
+                finished.add(i)
+                took.append(now - t_last)  # side by side: the pace at which sections finish, as a sweep's
+                took_costs.append(costs[i])
+                t_last = now
+                left = cost_time_left(took, took_costs, [c for j, c in enumerate(costs) if j not in finished])
+                store(*todo[i], out["section"], out["claims"], out["seconds"], left)
+                bar.set_postfix_str(left[2:])
                 bar.update(1)
