@@ -948,6 +948,100 @@ def max_depth_note(integrator, scattering: bool) -> str | None:
             "(raycast always scatters where the albedo is above 0: give the medium albedo 0 for absorption only)")
 
 
+#: compare's guess of its renders' seconds, for its bar (:func:`bar_plan`): a raycast ray's RAY_S plus SAMPLE_S a
+#: sample (f times the voxels across the largest grid, the most a ray takes), a volpath path's PATH_S a collision (1
+#: plus the null collisions a path meets, :func:`dense_medium_check`), an exact ray's EXACT_S a voxel across; every
+#: render STEP_S more (its launch, a new kernel's compilation). Fitted to absorb.xml's full compare at 48^2 (2-core
+#: machine, load 6; review180, BENCHMARKS.md): its steps of 0.1 s to 26 s within a factor of 2.5.
+RAY_S, SAMPLE_S, PATH_S, EXACT_S, STEP_S = 3.2e-6, 1.2e-9, 3.5e-7, 6e-6, 0.05
+#: ... and, where the medium scatters, each raycast sample's shadow samples (shadow_samples_per_voxel times the voxels
+#: across, once a light and once per environment sample) SHADOW_S each (scatter.xml's at 24^2, --quick)
+SHADOW_S = 3e-9
+#: ... and the offsets' check after the agreement (a kernel's compilation, most of it: 2.2 to 3.3 s in each run)
+OFFSETS_S = 2.0
+
+
+def _timed_seconds(render_s: float) -> float:
+    """:func:`_timed`'s expected seconds for a render of ``render_s``: the first and the warm ones
+    :func:`rcq.analysis.sweep.more_warm` asks for at that pace."""
+    from rcq.analysis.sweep import more_warm
+
+    times: list = []
+    while more_warm(times):
+        times.append(render_s)
+    return render_s * (1 + len(times))
+
+
+def bar_plan(pixels: int, depth: int, nulls: float, *, quick: bool, volpath_spp, f_own: float, f_ref: float,
+             f_sweep, scattering: bool, exact: bool, shadow: float = 0.0) -> list[float]:
+    """The expected seconds of each of compare's steps, in the order it takes them (its bar's ticks,
+    :class:`WeightedTicks`): the agreement's volpath and raycast batches, the raycast rows (each with its
+    reference, the first time one is made), the volpath rows (each with its reference), the reference at half
+    its rate, the exact image (absorption only, ``exact``: clamped trilinear grids) or the unlimited-depth
+    volpath (scattering). ``depth``: the
+    voxels across the largest grid; ``nulls``: volpath's null collisions a path (the mean); ``shadow``: a
+    raycast sample's shadow samples (0 without scattering)."""
+    def rc(spp, f):
+        return STEP_S + pixels * spp * (RAY_S + (SAMPLE_S + SHADOW_S * shadow) * f * depth)
+
+    def vp(spp):
+        return STEP_S + pixels * spp * PATH_S * (1.0 + nulls)
+
+    B_vp, spp_vp, spp_sweep, spp_full = volpath_counts(quick, volpath_spp)
+    spp_rc = 4
+    plan = [vp(spp_vp)] * B_vp + [rc(32, f_own)] * 4
+    made = set()
+
+    def reference(spp, f, mine):
+        if (spp, f, mine) in made:
+            return []
+        made.add((spp, f, mine))
+        return [rc(spp, f)]
+
+    for k, f in enumerate(f_sweep):  # (the first after the offsets' check: OFFSETS_S)
+        plan += [_timed_seconds(rc(spp_rc, f)) + (OFFSETS_S if k == 0 else 0.0)] + reference(spp_rc, 64.0, True)
+    for spp in spp_sweep:
+        plan += [_timed_seconds(vp(spp))] + reference(spp, f_ref, False)
+    plan += [rc(spp_sweep[0], f_ref / 2)]
+    if scattering:
+        plan.append(vp(spp_full) * 8)  # (unlimited depth: more collisions a path)
+    elif exact:
+        plan.append(STEP_S + pixels * spp_rc * EXACT_S * depth)
+    return plan
+
+
+def shadow_samples(scene, options, grids) -> float:
+    """The shadow samples a raycast sample of a scattering medium takes, for :func:`bar_plan`: its
+    shadow_samples_per_voxel times the voxels across the largest grid, once a light (an emitter that is not the
+    environment) and env_samples times for the environment."""
+    lights = sum(not e.is_environment() for e in scene.emitters())
+    if scene.environment() is not None:
+        lights += int(options.env_samples)
+    depth = max((max(g.resolution) for g in grids), default=1)
+    return float(options.shadow_samples_per_voxel) * depth * lights
+
+
+class WeightedTicks:
+    """A bar of 100 (per cent of the expected seconds) that each call advances by the next step of ``plan``
+    (:func:`bar_plan`): a step's share of the bar is its share of the expected time (review180: compare's bar
+    counted its 42 steps alike; a full run's last two took 58 % of its time and 5 % of the bar)."""
+
+    def __init__(self, bar, plan):
+        self.bar, self.plan, self.k, self.shown = bar, list(plan), 0, 0
+        self.total, self.done = float(sum(plan)), 0.0
+
+    def __call__(self) -> None:
+        if self.k < len(self.plan):  # (a step past the plan leaves the bar where it is)
+            self.done += self.plan[self.k]
+        self.k += 1
+        now = min(100, int(100.0 * self.done / self.total + 1e-9)) if self.total > 0 else 100
+        self.bar.update(now - self.shown)
+        self.shown = now
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def volpath_counts(quick: bool, volpath_spp: int | None = None) -> tuple:
     """``(batches, spp, sweep, full_spp)``: the agreement's volpath batches and their spp, the speed rows' spp
     and the unlimited-depth render's spp, with ``volpath_spp`` in place of the batches' 64 (``quick``) or 256."""
@@ -1189,12 +1283,18 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     result["volpath_samples"] = {"batches": B_vp, "spp": spp_vp, "speed_spp": list(spp_sweep),
                                  "full_depth_spp": spp_full if scattering else None, "given": volpath_spp}
     f_sweep = F_SWEEP[:4] if quick else F_SWEEP
-    steps = B_vp + 4 + 2 * (len(f_sweep) + len(spp_sweep)) + 2 + len(spp_sweep) + 1  # renders, references
-    bar = bars.bar(steps, "compare")
-    tick = lambda: bar.update(1)  # noqa: E731
+    W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
+    # each step's expected seconds, in the order of the ticks below (review180: one tick a render, whatever it
+    # cost; the full run's last two steps of 42 took 58 % of its time)
+    plan = bar_plan(W * H, max((max(g.resolution) for g in grids), default=1), nulls.get("mean_per_path", 0.0),
+                    quick=quick, volpath_spp=volpath_spp, f_own=f_own, f_ref=f_ref, f_sweep=f_sweep,
+                    scattering=bool(scattering),
+                    exact=all(g.wrap == "clamp" and g.filter == "trilinear" for g in grids),
+                    shadow=shadow_samples(scene, probe.renderer.options, grids) if scattering else 0.0)
+    bar = bars.bar(100, "compare", unit="%")
+    tick = WeightedTicks(bar, plan)
 
     # 1. agreement
-    W, H = (int(v) for v in scene.sensors()[0].film().crop_size())
     if "XYZ" in result["colour_space"]:
         progress(f"an xyz film: every image in {result['colour_space']}, as rcq render shows it")
     progress(f"agreement: volpath {B_vp} x {spp_vp} spp and raycast 4 x 32 spp at {W}x{H} ...")
@@ -1297,7 +1397,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
     for f in f_sweep:
         img, sec, comp = _timed(scene, _raycast(f, own), spp_rc, 0)
         img = to_rgb(img)
-        bar.update(2)
+        tick()
         rows.append({"method": "raycast", "setting": f"f={f:g}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp_rc)), **medium_metrics(img, reference(spp_rc), mask)})
         progress(f"raycast f={f:g}: {sec:.3f} s, RMSE {rows[-1]['rmse']:.3g}")
@@ -1309,7 +1409,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         if other.any():
             img = np.array(img, copy=True)
             img[other] = np.asarray(reference(spp, f_ref, False))[other]
-        bar.update(2)
+        tick()
         rows.append({"method": "volpath", "setting": f"spp={spp}", "seconds": sec, "compile_s": comp,
                      **metrics(img, reference(spp, f_ref, False)),
                      **medium_metrics(img, reference(spp, f_ref, False), mask)})
@@ -1381,7 +1481,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         finding(f"multiple scattering left out: {100 * result['multiple_scattering']['relative_missing']:.1f} % "
                  "of the light (volpath unlimited depth vs max_depth=2)")
 
-    bar.close()
+    tick.close()
     with io.atomic_path(put("compare.json"), ".json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(json_safe(result), fh, indent=2, allow_nan=False)
     cols = ["method", "setting", "seconds", "compile_s", "rmse", "mean_abs", "max_abs", "psnr_db", "flip",

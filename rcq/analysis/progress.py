@@ -88,7 +88,8 @@ class _Bar:
         self._last = _clock()
         done = self._done
         of = "" if self._total is None else f"/{self._total}"
-        print(f"rcq: {self._desc}: {done}{of} {self._unit}{'' if done == 1 and not of else 's'}, "
+        plural = "" if self._unit == "%" or (done == 1 and not of) else "s"  # (compare's bar: per cent)
+        print(f"rcq: {self._desc}: {done}{of} {self._unit}{plural}, "
               f"{self._last - self._t0:.0f} s{note}", file=sys.stderr, flush=True)
 
     def _beat(self) -> None:
