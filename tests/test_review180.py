@@ -80,7 +80,9 @@ def test_a_study_of_the_users_own_scene_from_another_folder_into_one_that_holds_
     samples, interpolation, bits) are in results.json and on the page with their figures, notes.txt is the
     same bytes, and the errors are those the sections' settings must give: post's RMSE against post at f = 64
     falls from f = 1 to f = 4, a 16-bit buffer is nearer float than a 6-bit one (both compositing orders),
-    and each line but the last says the time the rest take."""
+    and each line but the last says the time the rest take. And no warning: the first version of this study
+    guessed each section's cost from the grids of a default raycast (physical mode), which said "rcq: warning:
+    albedo 0.75 but no emitter that physical mode scatters" of this TF scene; now the scene's own raycast's."""
     user, here = tmp_path / "user", tmp_path / "elsewhere"
     (user / "scan").mkdir(parents=True)
     here.mkdir()
@@ -88,7 +90,8 @@ def test_a_study_of_the_users_own_scene_from_another_folder_into_one_that_holds_
     _user_scene(str(user / "scan"))
     monkeypatch.chdir(here)
     assert cli.main(["study", "../user/scan/blob.xml", "-o", "../user", "--quick", "--res", "16"]) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
+    assert "warning" not in err, err
     assert (user / "notes.txt").read_bytes() == b"my notes\n"
     res = json.loads((user / "results.json").read_text(encoding="utf-8"))
     assert list(res["sections"]) == list(st.SCENE_SECTIONS)

@@ -418,13 +418,10 @@ class Study:
         from rcq.analysis.sweep import WARM_SECONDS
 
         scene = self.user_scene()[0]
-        if getattr(self, "_samples_per_f", None) is None:
-            import mitsuba as mi
-
-            w, h = (int(v) for v in scene.sensors()[0].film().crop_size())
-            grids = mi.load_dict({"type": "raycast"}).renderer.grids(scene)
-            self._samples_per_f = w * h * max(max(g.resolution) for g in grids)
-        render_s = self._samples_per_f * max(float(f), 0.5) / SAMPLES_PER_S
+        w, h = (int(v) for v in scene.sensors()[0].film().crop_size())
+        # (the voxels across from the grids study_scene read with the scene's own options: a raycast of the
+        # defaults, physical mode, warned of a TF scene's albedo without an emitter, review180)
+        render_s = w * h * self._loaded[3] * max(float(f), 0.5) / SAMPLES_PER_S
         return COMPILE_S + (max(WARM_SECONDS, 5 * render_s) + render_s if timed else render_s)
 
     # -- the study of a user's scene ------------------------------------------
@@ -433,7 +430,7 @@ class Study:
         its renders start from (its own raycast's; another integrator's scene: raycast's defaults, physical mode)."""
         if self._loaded is None:
             self._loaded = study_scene(self.scene_path, self.defines, self.res, self.progress)
-        return self._loaded
+        return self._loaded[:3]
 
     def _raycast(self, **changes):
         import mitsuba as mi
@@ -723,7 +720,8 @@ def best_said(best: dict | None) -> str:
 
 
 def study_scene(path: str, defines: dict, res: int, notice=None):
-    """``(scene, options, physical)`` for a study of the user's scene (:class:`Study`), refused with a
+    """``(scene, options, physical, voxels across its largest grid)`` for a study of the user's scene
+    (:class:`Study`), refused with a
     :class:`~rcq.errors.SceneError` naming what is missing where it cannot be studied: a scene without a medium
     (nothing to ray-cast), physical mode (tf='none') without an emitter (every pixel 0)."""
     import mitsuba as mi
@@ -750,7 +748,7 @@ def study_scene(path: str, defines: dict, res: int, notice=None):
                          "through the medium) but has no <emitter>: every pixel would be 0 and every setting "
                          "exact; add one (e.g. <emitter type=\"constant\"/>), or give its raycast a transfer "
                          "function (tf='linear' with tf_points, 'window' or 'levoy')")
-    return scene, options, options.physical
+    return scene, options, options.physical, max(max(g.resolution) for g in grids)
 
 
 def scene_section_key(path: str, defines: dict, res: int, name: str, quick: bool) -> dict:
