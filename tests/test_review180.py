@@ -186,7 +186,8 @@ def test_a_physical_scene_is_studied_as_post_only_and_says_why(tmp_path, capsys,
     assert cli.main(["study", path, "-o", str(tmp_path / "out"), "--quick", "--res", "12"]) == 0
     res = json.loads((tmp_path / "out" / "results.json").read_text())
     assert res["sections"]["samples"]["numbers"]["orders"] == ["post"]
-    assert res["sections"]["interpolation"]["numbers"] == {"applicable": False}
+    interp = res["sections"]["interpolation"]["numbers"]
+    assert interp["applicable"] is False and "has nothing to pre-classify" in interp["why"], interp
     assert "not applicable" in res["sections"]["interpolation"]["title"]
 
 
@@ -306,3 +307,30 @@ def test_compares_bar_ends_at_its_end(monkeypatch, tmp_path):
     compare.run_compare(scenes.path("absorb"), str(tmp_path / "c"), res=16, quick=True, progress=lambda line: None)
     assert len(steps) == len(plans[0]) == 23 and sum(steps) == 100, (steps, plans)
     assert all(n >= 0 for n in steps)
+
+
+def test_a_shaded_scene_with_quantized_storage_is_studied_in_the_orders_it_takes(tmp_path, capsys, small):
+    """The user's scene shades (shading='phong', a directional light) and stores its classified grid in 8 bits
+    (order='pre', storage_bits=8): ``rcq study shaded.xml -o out --quick --res 16``.
+
+    Before (this study's first version): exit 2 before a section was stored, "raycast: 'storage_bits'
+    quantizes the pre-classified RGBA grid; it needs order='pre' (got order='post' ...)" (the reference, post at
+    f = 64, took the scene's storage_bits); with those left out, "order='preintegrated' tabulates a 1D TF of the
+    value only: it takes neither a 2D TF (levoy) nor shading" in the samples section. Now exit 0: a line says
+    storage_bits=8 is studied as 0 (each setting against the float image), the samples section has post and pre
+    and says why not preintegrated, the interpolation section runs (pre is taken)."""
+    path = _user_scene(str(tmp_path), "shaded.xml",
+                       integrator=f'<string name="tf" value="linear"/><string name="tf_points" value="{TF}"/>'
+                                  '<string name="shading" value="phong"/><string name="order" value="pre"/>'
+                                  '<integer name="storage_bits" value="8"/>',
+                       emitter='<emitter type="directional"><vector name="direction" value="0, -0.5, -1"/>'
+                               '</emitter>')
+    assert cli.main(["study", path, "-o", str(tmp_path / "out"), "--quick", "--res", "16"]) == 0
+    out = capsys.readouterr().out
+    assert "storage_bits=8 studied as storage_bits=0" in out, out
+    res = json.loads((tmp_path / "out" / "results.json").read_text())
+    samples = res["sections"]["samples"]["numbers"]
+    assert samples["orders"] == ["post", "pre"] and list(samples["orders_refused"]) == ["preintegrated"]
+    assert "neither a 2D TF (levoy) nor shading" in samples["orders_refused"]["preintegrated"]
+    assert "not preintegrated" in res["sections"]["samples"]["text"]
+    assert res["sections"]["interpolation"]["numbers"]["applicable"] is True

@@ -402,10 +402,10 @@ class Study:
         _, base, physical = self.user_scene()
         mode = "quick" if self.quick else "full"
         if name == "samples":
-            return (1 if physical else len(ORDERS)) * sum(map(self.setting_cost, SCENE_RATES[mode])) + \
+            return len(self.orders()[0]) * sum(map(self.setting_cost, SCENE_RATES[mode])) + \
                 self.setting_cost(REFERENCE["samples_per_voxel"], timed=False)
         if name == "interpolation":
-            return 0.0 if physical else \
+            return 0.0 if "pre" not in self.orders()[0] else \
                 len(INTERPOLATIONS) * sum(map(self.setting_cost, SCENE_INTERPOLATION_RATES[mode]))
         return len(COMPOSITINGS) * (1 + len(SCENE_BITS[mode])) * self.setting_cost(float(base.samples_per_voxel))
 
@@ -453,6 +453,23 @@ class Study:
             self._ref = io.colour(render(scene, integrator=self._raycast(**REFERENCE), seed=0)).astype(np.float64)
         return self._ref
 
+    def orders(self) -> tuple[list, dict]:
+        """``(orders, refused)``: the classification orders the scene's options take, and why each other is
+        refused (physical mode: post alone; shading or a 2D TF: not preintegrated)."""
+        import warnings
+
+        _, base, _ = self.user_scene()
+        orders, refused = [], {}
+        for order in ORDERS:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    base.with_(order=order)
+                orders.append(order)
+            except OptionError as exc:
+                refused[order] = str(exc)
+        return orders, refused
+
     def samples(self):
         """Classification order and samples per voxel: each setting's error against the reference and its time."""
         from rcq.analysis.plots import rate_error_plot
@@ -460,7 +477,7 @@ class Study:
         _, base, physical = self.user_scene()
         ref = self._reference()
         rates = SCENE_RATES["quick" if self.quick else "full"]
-        orders = ("post",) if physical else ORDERS
+        orders, refused = self.orders()
         imgs, titles = [], []
         rmse, max_lsb, seconds, first_s = {}, {}, {}, {}
         for order in orders:
@@ -479,15 +496,16 @@ class Study:
         rate_error_plot(rates, {o: [max(e, 1e-9) for e in v] for o, v in rmse.items()},
                         os.path.join(self.out, curve), seconds=seconds)
         fastest = {f"{t:g}": fastest_within(rates, rmse, seconds, t / 255.0) for t in (1.0, 0.25)}
-        what = "post only: physical mode (tf='none') has no classification" if physical else \
-            "post (resample, then classify), pre (classify, then resample), preintegrated"
+        said = {"post": "post (resample, then classify)", "pre": "pre (classify, then resample)",
+                "preintegrated": "preintegrated (a table of the TF integrated between each segment's ends)"}
+        what = ", ".join(said[o] for o in orders) + "".join(f"; not {o}: {why}" for o, why in refused.items())
         self.section("samples", "Classification order and samples per voxel: speed against error",
                      f"{what}, at f = {', '.join(f'{f:g}' for f in rates)}; each image's error against "
                      f"{reference_said()} of the scene's own options, and its seconds a frame (the median of warm "
                      "renders, as a sweep times them; the first, with tracing and compiling, in first_s).",
                      [(strip, "each row an order, each column a rate"),
                       (curve, "RMSE against the rate (left) and against the seconds a frame (right)")],
-                     {"rates": rates, "orders": list(orders), "rmse": rmse, "max_lsb": max_lsb, "seconds": seconds,
+                     {"rates": rates, "orders": list(orders), "orders_refused": refused, "rmse": rmse, "max_lsb": max_lsb, "seconds": seconds,
                       "first_s": first_s, "reference": dict(REFERENCE), "fastest_within_rmse_lsb": fastest})
         for t, best in fastest.items():
             self.claim(f"the quickest setting whose RMSE is within {t} LSB", best_said(best), "-")
@@ -495,10 +513,12 @@ class Study:
     def interpolation(self):
         """Pre-classified colours interpolated trilinearly against Goss's (opacity-weighted): their errors."""
         _, base, physical = self.user_scene()
-        if physical:
+        refused = self.orders()[1]
+        if "pre" in refused:
             self.section("interpolation", "Interpolation of classified colours (not applicable)",
-                         "Physical mode (tf='none') classifies nothing: there are no classified colours to "
-                         "interpolate (order='pre' needs a transfer function).", [], {"applicable": False})
+                         ("Physical mode (tf='none') classifies nothing: there are no classified colours to "
+                          "interpolate. " if physical else "") + f"order='pre' refused: {refused['pre']}", [],
+                         {"applicable": False, "why": refused["pre"]})
             return
         ref = self._reference()
         rates = SCENE_INTERPOLATION_RATES["quick" if self.quick else "full"]
@@ -694,6 +714,8 @@ SCENE_SECTIONS = ("samples", "interpolation", "bits")
 SCENE_RATES = {"quick": [0.5, 1, 2, 4, 8], "full": [0.5, 1, 2, 4, 8, 16, 32]}
 SCENE_INTERPOLATION_RATES = {"quick": [1, 4], "full": [1, 2, 4, 8]}
 SCENE_BITS = {"quick": [6, 8, 12, 16], "full": [6, 8, 10, 12, 14, 16, 20]}
+#: the scene's own options a scene study starts from, with these: a float buffer and grid, a uniform rate
+STUDY_BASE = {"error_target": 0.0, "accumulation_bits": 0, "storage_bits": 0, "alpha_encoding": "linear"}
 #: the reference of a scene study's errors: the scene's own options at these
 REFERENCE = {"order": "post", "samples_per_voxel": 64.0}
 
@@ -743,6 +765,17 @@ def study_scene(path: str, defines: dict, res: int, notice=None):
         raise SceneError(f"study: {name} has no medium to ray-cast: add a shape with a 'null' BSDF whose "
                          "'interior' is a 'heterogeneous' medium")
     options = renderer.options
+    reset = {k: v for k, v in STUDY_BASE.items() if getattr(options, k) != v and getattr(options, k) is not None}
+    if reset:  # each setting measured against a float, unquantized image at a uniform rate (bits: its own)
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            options = options.with_(**STUDY_BASE)
+        (notice or print)(f"study: {name}'s {', '.join(f'{k}={getattr(renderer.options, k)!r}' for k in reset)} "
+                          f"studied as {', '.join(f'{k}={v!r}' for k, v in STUDY_BASE.items() if k in reset)}: "
+                          "each setting is measured against the float buffer at a uniform rate (the bits section "
+                          "varies the buffer's bits)")
     if options.physical and not scene.emitters():
         raise SceneError(f"study: {name} renders in physical mode (tf='none': the light of the scene's emitters "
                          "through the medium) but has no <emitter>: every pixel would be 0 and every setting "
