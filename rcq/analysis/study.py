@@ -505,8 +505,9 @@ class Study:
                      "renders, as a sweep times them; the first, with tracing and compiling, in first_s).",
                      [(strip, "each row an order, each column a rate"),
                       (curve, "RMSE against the rate (left) and against the seconds a frame (right)")],
-                     {"rates": rates, "orders": list(orders), "orders_refused": refused, "rmse": rmse, "max_lsb": max_lsb, "seconds": seconds,
-                      "first_s": first_s, "reference": dict(REFERENCE), "fastest_within_rmse_lsb": fastest})
+                     {"rates": rates, "orders": list(orders), "orders_refused": refused, "rmse": rmse,
+                      "max_lsb": max_lsb, "seconds": seconds, "first_s": first_s, "reference": dict(REFERENCE),
+                      "fastest_within_rmse_lsb": fastest})
         for t, best in fastest.items():
             self.claim(f"the quickest setting whose RMSE is within {t} LSB", best_said(best), "-")
 
