@@ -98,6 +98,7 @@ def test_a_study_of_the_users_own_scene_from_another_folder_into_one_that_holds_
     assert res["scene"] == os.path.realpath(user / "scan" / "blob.xml")
     page = (user / "index.html").read_text(encoding="utf-8")
     assert "rcq study of blob.xml" in page and "What this scene measures" in page
+    assert "images 16 pixels on their longer side" in page  # (a 200 x 150 film: 16 x 12, not 16&sup2;)
     for sec in res["sections"].values():
         for src, _ in sec["images"]:
             assert (user / src).is_file() and f"src='{src}'" in page, src

@@ -670,8 +670,9 @@ def render_html(results: dict) -> str:
              f"<h1>rcq study of {e(os.path.basename(results['scene']))}</h1><p>{e(results['scene'])}"
              + (f", -D {e(' '.join(f'{k}={v}' for k, v in results['defines'].items()))}" if results.get("defines")
                 else "") + "</p>",
-             f"<p>{'Quick run' if results['quick'] else 'Full run'}, images {results['res']}&sup2;"
-             f"{' (the longer side)' if 'scene' in results else ''}, "
+             f"<p>{'Quick run' if results['quick'] else 'Full run'}, images "
+             + (f"{results['res']} pixels on their longer side, " if "scene" in results else
+                f"{results['res']}&sup2;, ") +
              f"computed in {e(time_said(results))}. Every number below is in "
              "<code>results.json</code>.</p>"]
     if "scene" in results:  # a user's scene: what was measured, no report to agree with
