@@ -861,7 +861,7 @@ def cmd_study(args) -> int:
     _start(args)
     from rcq.analysis import progress
 
-    scene = None if args.scene is None else _scene_file(args.scene)  # as sweep's (a scan: its scene first)
+    scene = None if args.scene is None else _study_scan(args.scene, args.output) or _scene_file(args.scene)
     res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=_say(args), workers=args.workers,
                     scheduler=args.scheduler, notice=progress.say,  # a section redone, and why: said under -q
                     scene=scene, defines=_defines(args.define), res=args.res)
@@ -873,6 +873,30 @@ def cmd_study(args) -> int:
     print(f"{len(res['claims'])} claims, {len(bad)} not reproduced; {time_said(res)} -> "
           f"{args.output}/index.html, results.json")
     return 0
+
+
+def _study_scan(arg: str, out_dir: str) -> str | None:
+    """``rcq study SCAN -o DIR``: the scan's scene (``rcq scene``'s, its defaults: preset auto) written to
+    ``DIR/scene/scan.xml`` (its grid in ``DIR/scene/data/``), which is studied; None where ``arg`` is no scan
+    (an XML scene, a bundled scene's name). The same bytes each run, so a resumed study keeps its sections."""
+    if _bundled_name(arg) or not os.path.exists(arg):
+        return None
+    from rcq.io.readers import is_scan
+
+    if not is_scan(arg):
+        return None
+    from rcq import scan as rs
+    from rcq.analysis.study import refuse_taken
+
+    refuse_taken(out_dir)  # another tool's results in DIR: refused before the scene is written there
+    path = os.path.join(out_dir, "scene", "scan.xml")
+    prep = rs.prepare(arg, warn=_warn)
+    rs.write(prep, path)
+    from rcq.analysis import progress
+
+    progress.say(f"study: the scene of {arg} written to {path} (preset {prep.info['preset']}; for another preset, "
+                 f"spacing or view: rcq scene {arg} -o FILE.xml with its flags, then rcq study FILE.xml)")
+    return path
 
 
 def cmd_precision(args) -> int:
@@ -1150,7 +1174,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("scene", nargs="?", default=None, metavar="SCENE",
                     help="your Mitsuba XML scene (or a bundled scene's name): its study (classification order and "
                          "samples per voxel, interpolation, buffer bits; each image's error and time) in place of "
-                         "the report's on the bundled scenes; a scan: write its scene first (rcq scene)")
+                         "the report's on the bundled scenes; a scan: its scene (rcq scene's, with its defaults) "
+                         "written to DIR/scene/scan.xml and studied")
     st.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     st.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE",
                     help="with SCENE: fill the scene's <default name=...>")

@@ -154,8 +154,7 @@ def test_a_scene_study_interrupted_resumes_keeping_its_finished_section(tmp_path
 def test_scenes_it_cannot_study_are_refused_before_the_folder_is_made(tmp_path, capsys, monkeypatch):
     """``rcq study SCENE -o DIR`` on a scene without a medium (a sphere with no interior), and on one in
     physical mode (tf='none') with no <emitter> (every pixel 0, every setting 'exact'): exit 2, one line
-    saying what is missing and what to add, and DIR not made. -D or --res without a scene, and a scan given as
-    the scene, are refused too (the scan: write its scene first, as rcq sweep says)."""
+    saying what is missing and what to add, and DIR not made. -D or --res without a scene are refused too."""
     monkeypatch.chdir(tmp_path)
     cases = {
         "none.xml": dict(medium=False, emitter='<emitter type="constant"/>'),
@@ -172,9 +171,6 @@ def test_scenes_it_cannot_study_are_refused_before_the_folder_is_made(tmp_path, 
     assert "-D fills the defaults of your scene" in capsys.readouterr().err
     assert cli.main(["study", "-o", "x", "--res", "8"]) == 2
     assert "--res sets the film of a study of your scene" in capsys.readouterr().err
-    np.save(tmp_path / "v.npy", np.zeros((4, 4, 4), np.float32))
-    assert cli.main(["study", "v.npy", "-o", "x"]) == 2
-    assert "is a scan, not an XML scene: write its scene first" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
 
 
@@ -335,3 +331,25 @@ def test_a_shaded_scene_with_quantized_storage_is_studied_in_the_orders_it_takes
     assert "neither a 2D TF (levoy) nor shading" in samples["orders_refused"]["preintegrated"]
     assert "not preintegrated" in res["sections"]["samples"]["text"]
     assert res["sections"]["interpolation"]["numbers"]["applicable"] is True
+
+
+def test_a_scan_is_studied_through_the_scene_rcq_scene_writes(tmp_path, capsys, monkeypatch, small):
+    """``rcq study ball.npy -o out --quick --res 12`` (a 16^3 scan), twice. Before: exit 2, "'ball.npy' is a
+    scan, not an XML scene: write its scene first (rcq scene ball.npy -o DIR/scan.xml) and give that"; with that
+    scene written and given, exit 2 in the bits section: "opacity_aov needs compositing='front_to_back'" (rcq
+    scene's scenes have the opacity AOV). Now exit 0: a line says the scene was written to out/scene/scan.xml
+    (its preset), the three sections run, and the second run keeps all three (the scene is written again the
+    same, byte for byte: its key is the same)."""
+    x = np.linspace(-1, 1, 16)
+    X, Y, Z = np.meshgrid(x, x, x, indexing="ij")
+    np.save(tmp_path / "ball.npy", (1000 * np.exp(-4 * (X**2 + Y**2 + Z**2))).astype(np.int16))
+    monkeypatch.chdir(tmp_path)
+    argv = ["study", "ball.npy", "-o", "out", "--quick", "--res", "12"]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert f"study: the scene of ball.npy written to {os.path.join('out', 'scene', 'scan.xml')}" in out, out
+    res = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert res["scene"] == os.path.realpath(tmp_path / "out" / "scene" / "scan.xml")
+    assert set(res["sections"]["bits"]["numbers"]["bits"]) == {"front_to_back", "back_to_front"}
+    assert cli.main(argv) == 0
+    assert capsys.readouterr().out.count("done before, kept") == 3

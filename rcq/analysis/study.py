@@ -549,10 +549,12 @@ class Study:
         bits = SCENE_BITS["quick" if self.quick else "full"]
         curves, seconds = {}, {}
         for comp in COMPOSITINGS:
-            exact = io.colour(self._timed(compositing=comp)[0]).astype(np.float64)
+            # (back to front keeps no opacity: a scene's opacity_aov, rcq scene's for one, left out of it)
+            aov = {"opacity_aov": False} if comp == "back_to_front" else {}
+            exact = io.colour(self._timed(compositing=comp, **aov)[0]).astype(np.float64)
             mx, mean, secs = [], [], []
             for b in bits:
-                img, _, warm = self._timed(compositing=comp, accumulation_bits=b)
+                img, _, warm = self._timed(compositing=comp, accumulation_bits=b, **aov)
                 err = np.abs(io.colour(img).astype(np.float64) - exact) * 255.0
                 mx.append(float(err.max()))
                 mean.append(float(err.mean()))
@@ -875,10 +877,17 @@ def _claim_folder(out_dir: str, ckpt_dir: str) -> None:
                           "study would write its page over it; choose another folder")
 
 
+def refuse_taken(out_dir: str) -> None:
+    """What :func:`run_study` refuses of its folder before touching it (another tool's results, a folder where
+    the page goes), for a caller that writes into it first (``rcq study SCAN``: the scan's scene)."""
+    _claim_folder(out_dir, os.path.join(out_dir, ".sections"))
+    _refuse_in_the_way(out_dir)
+
+
 #: the study's files in its folder, and its subfolders (the precision section's, the volpath check's, the
 #: checkpoints')
 PAGE_FILES = ("index.html", "results.json")
-SUBFOLDERS = (".sections", "precision", "compare")
+SUBFOLDERS = (".sections", "precision", "compare", "scene")
 
 
 def _refuse_in_the_way(out_dir: str) -> None:
