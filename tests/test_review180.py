@@ -353,3 +353,22 @@ def test_a_scan_is_studied_through_the_scene_rcq_scene_writes(tmp_path, capsys, 
     assert set(res["sections"]["bits"]["numbers"]["bits"]) == {"front_to_back", "back_to_front"}
     assert cli.main(argv) == 0
     assert capsys.readouterr().out.count("done before, kept") == 3
+
+
+def test_a_project_folder_moved_keeps_its_studys_sections(tmp_path, capsys, monkeypatch, small):
+    """``rcq study user/scan/blob.xml -o user/study --quick --res 12``, then the project folder renamed
+    (``mv user moved``) and ``rcq study moved/scan/blob.xml -o moved/study --quick --res 12``: the three
+    sections kept (their key holds the scene's files by content, its defines and res, not its path). In this
+    study's first version the key held the scene's real path: all three redone, "(redone: scene changed)"."""
+    user = tmp_path / "user"
+    (user / "scan").mkdir(parents=True)
+    _user_scene(str(user / "scan"))
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["study", "user/scan/blob.xml", "-o", "user/study", "--quick", "--res", "12"]) == 0
+    os.rename(user, tmp_path / "moved")
+    capsys.readouterr()
+    assert cli.main(["study", "moved/scan/blob.xml", "-o", "moved/study", "--quick", "--res", "12"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("done before, kept") == 3, out
+    res = json.loads((tmp_path / "moved" / "study" / "results.json").read_text())
+    assert res["scene"] == os.path.realpath(tmp_path / "moved" / "scan" / "blob.xml")

@@ -14,6 +14,11 @@ accumulation buffer and storage precision (10-13, 3.4), self-occlusion
 check against Mitsuba's volpath, and a TF recovered from images by gradient
 descent (beyond the report: DiffDVR's experiment, small); then the table "the report says / we
 measure / agree?".
+
+``rcq study SCENE -o DIR`` (a scan: its scene written to ``DIR/scene/scan.xml``) studies the user's own scene
+instead (:data:`SCENE_SECTIONS`): the classification orders its options take against the samples per voxel,
+pre-classified colours interpolated trilinearly and by Goss, the accumulation buffer's bits; each image's error
+against post at f = 64 and its seconds, with the quickest setting within 1 and 0.25 LSB (review180).
 """
 
 from __future__ import annotations
@@ -800,8 +805,9 @@ def scene_section_key(path: str, defines: dict, res: int, name: str, quick: bool
     for f in scene_files(path, defines):
         if os.path.isfile(f):
             files[os.path.relpath(f, os.path.dirname(path))] = file_digest(f)
+    # (the files by content, not the scene's path: a project folder moved or reached another way resumes)
     return {"rcq": code_version(), "variant": mi.variant(), "quick": quick, "section": name, "files": files,
-            "scene": os.path.realpath(path), "defines": dict(sorted(defines.items())), "res": int(res)}
+            "defines": dict(sorted(defines.items())), "res": int(res)}
 
 
 SECTIONS = ("sampling", "thin_window", "view", "precision", "selfocc", "real_volume", "preintegration",
