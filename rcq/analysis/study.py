@@ -888,12 +888,14 @@ def refuse_taken(out_dir: str) -> None:
     the page goes), for a caller that writes into it first (``rcq study SCAN``: the scan's scene)."""
     _claim_folder(out_dir, os.path.join(out_dir, ".sections"))
     _refuse_in_the_way(out_dir)
+    if os.path.isdir(out_dir):  # (a file where the scan's scene/ goes)
+        io.refuse_file_above(os.path.join(out_dir, "scene", "scan.xml"))
 
 
 #: the study's files in its folder, and its subfolders (the precision section's, the volpath check's, the
 #: checkpoints')
 PAGE_FILES = ("index.html", "results.json")
-SUBFOLDERS = (".sections", "precision", "compare", "scene")
+SUBFOLDERS = (".sections", "precision", "compare")
 
 
 def _refuse_in_the_way(out_dir: str) -> None:
