@@ -878,12 +878,42 @@ def cmd_study(args) -> int:
     _start(args)
     from rcq.analysis import progress
 
+    scene = None if args.scene is None else _study_scan(args.scene, args.output) or _scene_file(args.scene)
     res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=_say(args), workers=args.workers,
-                    scheduler=args.scheduler, notice=progress.say)  # a section redone, and why: said under -q
+                    scheduler=args.scheduler, notice=progress.say,  # a section redone, and why: said under -q
+                    scene=scene, defines=_defines(args.define), res=args.res)
+    if scene is not None:
+        print(f"{len(res['sections'])} sections of {os.path.basename(scene)}; {time_said(res)} -> "
+              f"{args.output}/index.html, results.json")
+        return 0
     bad = [c for c in res["claims"] if c["agree"] == "no"]
     print(f"{len(res['claims'])} claims, {len(bad)} not reproduced; {time_said(res)} -> "
           f"{args.output}/index.html, results.json")
     return 0
+
+
+def _study_scan(arg: str, out_dir: str) -> str | None:
+    """``rcq study SCAN -o DIR``: the scan's scene (``rcq scene``'s, its defaults: preset auto) written to
+    ``DIR/scene/scan.xml`` (its grid in ``DIR/scene/data/``), which is studied; None where ``arg`` is no scan
+    (an XML scene, a bundled scene's name). The same bytes each run, so a resumed study keeps its sections."""
+    if _bundled_name(arg) or not os.path.exists(arg):
+        return None
+    from rcq.io.readers import is_scan
+
+    if not is_scan(arg):
+        return None
+    from rcq import scan as rs
+    from rcq.analysis.study import refuse_taken
+
+    refuse_taken(out_dir)  # another tool's results in DIR: refused before the scene is written there
+    path = os.path.join(out_dir, "scene", "scan.xml")
+    prep = rs.prepare(arg, warn=_warn)
+    rs.write(prep, path)
+    from rcq.analysis import progress
+
+    progress.say(f"study: the scene of {arg} written to {path} (preset {prep.info['preset']}; for another preset, "
+                 f"spacing or view: rcq scene {arg} -o FILE.xml with its flags, then rcq study FILE.xml)")
+    return path
 
 
 def cmd_precision(args) -> int:
@@ -1156,8 +1186,19 @@ def build_parser() -> argparse.ArgumentParser:
     _cluster(w)
     w.set_defaults(func=cmd_sweep)
 
-    st = sub.add_parser("study", help="the report's experiments as one illustrated report (index.html)")
+    st = sub.add_parser("study", help="the report's experiments as one illustrated report (index.html); with a "
+                                      "SCENE, its order, interpolation, samples and bits as speed against error")
+    st.add_argument("scene", nargs="?", default=None, metavar="SCENE",
+                    help="your Mitsuba XML scene (or a bundled scene's name): its study (classification order and "
+                         "samples per voxel, interpolation, buffer bits; each image's error and time) in place of "
+                         "the report's on the bundled scenes; a scan: its scene (rcq scene's, with its defaults) "
+                         "written to DIR/scene/scan.xml and studied")
     st.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
+    st.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE",
+                    help="with SCENE: fill the scene's <default name=...>")
+    st.add_argument("--res", type=_positive, default=None,
+                    help="with SCENE: the film's longer side in pixels, its aspect ratio kept (default 48 with "
+                         "--quick, else 192)")
     st.add_argument("--quick", action="store_true", help="small images and fewer settings (under 3 minutes)")
     st.add_argument("--fresh", action="store_true",
                     help="redo every section (by default sections finished before with the same key, "
