@@ -583,6 +583,77 @@ def undrawn_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> t
     return _filter_reach(hit, sub, float(scene.sensors()[0].film().rfilter().radius()), cracks=False), names
 
 
+#: pixels around the light's own (:func:`light_pixels`): its neighbours' rays pass within a pixel's footprint
+LIGHT_PIXEL_MARGIN = 1
+
+
+def light_pixels(scene, grids, sub: int | None = None, margin: int = LIGHT_PIXEL_MARGIN) -> tuple:
+    """``(pixels (H, W), names)``: the pixels whose camera rays pass by a ``point`` or ``spot`` light that lies
+    inside a scattering volume (in one of its shapes and in its box), with ``margin`` pixels around them, and the
+    lights' names. A vertex at distance r from the light receives its intensity over r^2; along a ray passing at
+    distance d, the single-scattering integral is finite (pi / d), but over the pixel that holds the light, where
+    d reaches 0, the variance of a sample's value is infinite for both renderers: raycast's pixel sample is
+    pi / d (its square's mean over the pixel, the integral of d^-2 2 pi d dd, diverges as log d) and volpath's
+    next-event estimate at a vertex drawn on the ray is r^-2 (its square's mean along the ray pi / (2 d^3),
+    over the pixel as 1 / d). Their batch means there do not follow the agreement test's statistics, whose
+    variance is estimated from the batches (review182: a point light in a 16^3 fog blob, albedo 0.8, 48x48: the
+    image mean failed at p = 0.0068, the light's pixel 3.70 in raycast at 16 spp against 2.59 in volpath at 16k;
+    at 65536 spp a batch, 8 batches, 2.76 to 2.90 against 2.72 +- 0.06: the same pixel value, its estimates'
+    spread the heavy tail). The neighbours' rays pass within one pixel's footprint: their variance is finite but
+    heavy-tailed (volpath's as 1 / d_min)."""
+    from rcq.march.extent import point_inside_shape
+    from rcq.march.lights import scene_lights
+
+    film = scene.sensors()[0].film()
+    W, H = (int(v) for v in film.crop_size())
+    out = np.zeros((H, W), bool)
+    inside = []
+    for light in scene_lights(scene, "scattering") if any(g.albedo_max for g in grids) else []:
+        if light.kind == "directional":
+            continue
+        pos = np.array(light.vector, np.float64)
+        for g in grids:
+            if not g.albedo_max:
+                continue
+            corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) @ g.to_world.T
+            lo, hi = corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)
+            if np.all(pos >= lo) and np.all(pos <= hi) and any(point_inside_shape(scene, sh, pos) for sh in g.shapes):
+                inside.append((light, pos))
+                break
+    if not inside:
+        return out, []
+    ray, W, H, sub = _camera_rays(scene, sub)
+    o = np.stack([np.asarray(c, np.float64) for c in (ray.o.x, ray.o.y, ray.o.z)], axis=-1)
+    d = np.stack([np.asarray(c, np.float64) for c in (ray.d.x, ray.d.y, ray.d.z)], axis=-1)
+    n = H * sub * W * sub
+    o, d = (np.broadcast_to(a, (n, 3)).reshape(H * sub, W * sub, 3) for a in (o, d))
+    # the largest distance between neighbouring probe rays' origins and directions (a pixel's rays lie within it)
+    do = np.zeros((H * sub, W * sub))
+    dd = np.zeros((H * sub, W * sub))
+    for axis in (0, 1):
+        if o.shape[axis] > 1:
+            so = np.linalg.norm(np.diff(o, axis=axis), axis=-1)
+            sd = np.linalg.norm(np.diff(d, axis=axis), axis=-1)
+            for s, acc in ((so, do), (sd, dd)):
+                pad = [(0, 0), (0, 0)]
+                pad[axis] = (0, 1)
+                acc[...] = np.maximum(acc, np.maximum(np.pad(s, pad, mode="edge"),
+                                                      np.pad(s, [(b, a) for a, b in pad], mode="edge")))
+    hit = np.zeros((H * sub, W * sub), bool)
+    for _, pos in inside:
+        q = pos - o
+        t = np.einsum("ijk,ijk->ij", q, d)
+        gap = np.linalg.norm(q - np.maximum(t, 0.0)[..., None] * d, axis=-1)
+        hit |= (t > 0.0) & (gap <= do + t * dd)
+    out = _filter_reach(hit, sub, float(film.rfilter().radius()), cracks=False)
+    for _ in range(margin):
+        p = np.pad(out, 1)
+        out = out | p[:-2, 1:-1] | p[2:, 1:-1] | p[1:-1, :-2] | p[1:-1, 2:]
+        out = out | p[:-2, :-2] | p[:-2, 2:] | p[2:, :-2] | p[2:, 2:]
+    names = [f"{light.kind} light at ({', '.join(f'{v:.4g}' for v in pos)})" for light, pos in inside]
+    return out, names
+
+
 def undrawn_shadows(scene, grids, n: int = 8, max_hits: int = MAX_HITS) -> bool:
     """Whether a shape that is no medium's boundary can block the light volpath scatters in a medium: always
     with an environment emitter (the shape hides part of its sphere of directions from the medium), else
@@ -1157,6 +1228,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
             f"({', '.join(map(repr, undrawn_names))}; volpath draws it), so nothing would be tested; remove it "
             "from the scene (or a copy of it) to compare the medium, or add --media-only (both renders leave out "
             "the shapes that are no medium's boundary, a backdrop with them)")
+    # the pixels by a point or spot light inside a scattering medium: both renderers' variance is infinite there
+    lit, lit_names = light_pixels(agree_scene, grids) if scattering else (np.zeros_like(mask), [])
+    if lit.any() and not (mask & ~escapes & ~boxed & ~undrawn & ~lit).any():
+        raise OptionError(
+            f"compare: every pixel that sees a medium is left out of the agreement, so nothing would be tested: "
+            f"their camera rays pass by the {' and the '.join(lit_names)} inside the scattering medium, where "
+            "both renderers' estimates have infinite variance; move the light out of the medium or the camera "
+            "farther away (the light's pixels are then fewer)")
     max_depth = 2 if scattering else -1
     note = max_depth_note(scene.integrator(), scattering)
     if note:
@@ -1221,6 +1300,14 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
         result["undrawn_shapes"] = {"pixels": int(undrawn.sum()), "shapes": undrawn_names}
         rc_t, vp_t = rc_t.copy(), vp_t.copy()
         rc_t[:, undrawn], vp_t[:, undrawn] = 0.0, 0.0
+    if lit.any():  # a point or spot light inside a scattering medium (light_pixels): both sides 0, left out
+        finding(f"NOTE: {int(lit.sum())} of {lit.size} pixels left out of the agreement: their camera rays pass "
+                f"within a pixel of the {' and the '.join(lit_names)} inside the scattering medium, where the "
+                "light's 1/r^2 makes both renderers' estimates of infinite variance (the same pixel values, "
+                "converging too slowly to test)")
+        result["light_pixels"] = {"pixels": int(lit.sum()), "lights": lit_names}
+        rc_t, vp_t = rc_t.copy(), vp_t.copy()
+        rc_t[:, lit], vp_t[:, lit] = 0.0, 0.0
     if outside is not None:  # a heterogeneous one (a homogeneous one is refused above)
         result["volpath_sensor_medium_outside"] = outside
         finding(f"NOTE: the sensor names the medium {outside!r} but the camera is outside its shape: volpath "

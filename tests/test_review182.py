@@ -1,0 +1,157 @@
+"""review182: a Mitsuba user's volume scenes, written the way Mitsuba's documentation writes them, with
+``<integrator type="raycast">`` swapped in, loaded with ``mi.load_file`` and checked against volpath.
+
+Found: ``rcq compare`` of a fog lit by a ``point`` light inside it (the classic "lamp in the fog") said
+``FAIL: raycast and volpath disagree`` where both render the same image (their estimates at the light's pixel
+have infinite variance); see :func:`test_a_point_light_inside_the_fog_is_compared_and_passes`.
+"""
+
+import math
+
+import numpy as np
+
+from rcq.io.volfile import write_vol
+
+SCENE = """<scene version="3.0.0">
+    <default name="spp" value="16"/>
+    <default name="integrator" value="raycast"/>
+    <integrator type="$integrator"/>
+    <medium type="heterogeneous" id="smoke">
+        <volume name="sigma_t" type="gridvolume">
+            <string name="filename" value="blob.vol"/>
+            <transform name="to_world"><translate value="-0.5, -0.5, -0.5"/><scale value="2"/></transform>
+        </volume>
+        <float name="albedo" value="0.8"/>
+        <float name="scale" value="1"/>
+    </medium>
+    <sensor type="perspective">
+        <float name="fov" value="45"/>
+        <transform name="to_world"><lookat origin="0, 0.5, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="32"/><integer name="height" value="32"/>
+            <rfilter type="box"/></film>
+    </sensor>
+    <emitter type="point">
+        <point name="position" x="LX" y="LY" z="LZ"/>
+        <rgb name="intensity" value="1, 1, 1"/>
+    </emitter>
+    <shape type="cube">
+        <bsdf type="null"/>
+        <ref name="interior" id="smoke"/>
+    </shape>
+</scene>
+"""
+
+#: the point light of the failing scene, inside the blob's cube (world [-1, 1]^3)
+LIGHT = (0.1, 0.05, 0.0)
+
+
+def _fog_scene(tmp_path, light=LIGHT) -> str:
+    """A 16^3 Gaussian blob (exp(-r^2 / 0.05) at the voxel centres, r from the grid's centre) in a unit cube made
+    [-1, 1]^3, albedo 0.8, lit by a point light at ``light``; the medium declared at the top with an id and
+    referenced by the cube, as in Mitsuba's documentation of the ``heterogeneous`` medium."""
+    n = 16
+    x = (np.arange(n) + 0.5) / n
+    z, y, xx = np.meshgrid(x, x, x, indexing="ij")
+    blob = np.exp(-((xx - 0.5) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2) / 0.05).astype(np.float32)
+    write_vol(str(tmp_path / "blob.vol"), blob[..., None])
+    text = SCENE.replace("LX", repr(light[0])).replace("LY", repr(light[1])).replace("LZ", repr(light[2]))
+    path = tmp_path / "fog.xml"
+    path.write_text(text, encoding="utf-8")
+    return str(path)
+
+
+def _light_pixel(res: int, light=LIGHT) -> tuple[float, float]:
+    """The film position (x, y) in pixels of ``light`` in the scene's camera at ``res`` x ``res``, by hand:
+    Mitsuba's ``lookat`` makes the camera's z the view direction f = (target - origin) / |.|, its x
+    left = up x f (normalised) and its y f x left; ``perspective`` maps a point at camera coordinates (x, y, z)
+    to the film's u = 1/2 - x / (2 z tan(fov / 2)) (fov along x, the default; left is the film's -u) and
+    v = 1/2 - y / (2 z tan(fov / 2)) (a square film)."""
+    origin, target, up = np.array([0.0, 0.5, 4.0]), np.zeros(3), np.array([0.0, 1.0, 0.0])
+    f = (target - origin) / np.linalg.norm(target - origin)
+    left = np.cross(up, f)
+    left /= np.linalg.norm(left)
+    newup = np.cross(f, left)
+    q = np.asarray(light, np.float64) - origin
+    xc, yc, zc = q @ left, q @ newup, q @ f
+    tan = math.tan(math.radians(45.0) / 2)
+    return res * (0.5 - xc / (2 * zc * tan)), res * (0.5 - yc / (2 * zc * tan))
+
+
+def test_the_light_pixels_are_those_around_the_lights_projection(tmp_path):
+    """:func:`rcq.analysis.compare.light_pixels` leaves out the pixels around the point light's projection: at
+    32 x 32 the light projects to (16.96, 15.52) (by hand, :func:`_light_pixel`), so pixel (16, 15) (x, y) holds
+    it; with the one-pixel margin, every pixel within a pixel of it is out, and none 3 or more pixels away."""
+    import mitsuba as mi
+
+    import rcq
+    from rcq.analysis.compare import light_pixels
+
+    rcq.set_variant("llvm_ad_rgb")
+    scene = mi.load_file(_fog_scene(tmp_path))
+    grids = scene.integrator().renderer.grids(scene)
+    pixels, names = light_pixels(scene, grids)
+    assert names == ["point light at (0.1, 0.05, 0)"]
+    res = 32
+    px, py = _light_pixel(res)
+    assert pixels.shape == (res, res)
+    ys, xs = np.nonzero(pixels)
+    assert pixels[int(py), int(px)]
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            assert pixels[int(py) + dy, int(px) + dx]
+    far = np.hypot(xs + 0.5 - px, ys + 0.5 - py)
+    assert far.max() < 3.0, far.max()
+    assert 9 <= pixels.sum() <= 16
+
+
+def test_a_light_outside_the_medium_leaves_no_pixel_out(tmp_path):
+    """The control: the same point light outside the cube (at (2, 2, 2)) is no singularity of the medium's
+    light (every vertex is at least its distance to the box, 1.73, away): no pixel is left out."""
+    import mitsuba as mi
+
+    import rcq
+    from rcq.analysis.compare import light_pixels
+
+    rcq.set_variant("llvm_ad_rgb")
+    scene = mi.load_file(_fog_scene(tmp_path, light=(2.0, 2.0, 2.0)))
+    pixels, names = light_pixels(scene, scene.integrator().renderer.grids(scene))
+    assert names == [] and not pixels.any()
+
+
+def test_a_point_light_inside_the_fog_is_compared_and_passes(tmp_path):
+    """A user lights a fog blob (16^3, albedo 0.8) with a ``point`` light inside it and runs ``rcq compare
+    fog.xml --quick -o cmp`` (48 x 48). Before: ``FAIL: raycast and volpath disagree``, p(image mean) = 0.0068,
+    every other statistic passing: the light's pixel is 3.70 in raycast (f = 16, 4 x 32 spp) and 2.59 in
+    volpath at 16 batches of 1024 spp, and the image means 0.0218 against 0.0165 at 4 spp. Yet the two render the
+    same pixel: at 65536 spp a batch (8 batches) raycast's is 2.76 to 2.90 (f = 16 or 64, jitter or not) and
+    volpath's 2.72 +- 0.06, and 6 pixels away the means are 0.003353 and 0.003343. The light's 1/r^2 makes both
+    estimates of infinite variance there (raycast's pixel sample is pi / d for a ray passing at d; volpath's
+    next-event estimate r^-2 at a vertex on the ray), so the test's batch variance is meaningless there. Now the
+    pixels within a pixel of the light are left out with a NOTE (12 of 2304) and the rest passes
+    (p(image mean) = 0.37)."""
+    from rcq.analysis.compare import run_compare
+
+    lines: list[str] = []
+    result = run_compare(_fog_scene(tmp_path), str(tmp_path / "cmp"), res=48, quick=True, progress=lines.append)
+    assert result["agreement"]["passed"], result["agreement"]
+    assert result["light_pixels"]["lights"] == ["point light at (0.1, 0.05, 0)"]
+    assert 9 <= result["light_pixels"]["pixels"] <= 16
+    assert any(line.startswith("NOTE: ") and "point light at (0.1, 0.05, 0)" in line for line in lines)
+
+
+def test_an_absorbing_fog_with_the_light_inside_leaves_nothing_out(tmp_path):
+    """An absorbing fog (albedo 0) scatters none of the light: no vertex receives its 1/r^2, and nothing is left
+    out (``light_pixels`` is asked of scattering media only)."""
+    import mitsuba as mi
+
+    import rcq
+    from rcq.analysis.compare import light_pixels
+
+    rcq.set_variant("llvm_ad_rgb")
+    path = _fog_scene(tmp_path)
+    text = open(path, encoding="utf-8").read().replace('name="albedo" value="0.8"', 'name="albedo" value="0"')
+    open(path, "w", encoding="utf-8").write(text)
+    scene = mi.load_file(path)
+    pixels, names = light_pixels(scene, scene.integrator().renderer.grids(scene))
+    assert names == [] and not pixels.any()
