@@ -118,10 +118,11 @@ def _xml(path, body, version="3.0.0"):
 def test_media_only_names_no_shape_free_include_and_the_right_file_of_another_version(tmp_path):
     """``rcq compare scene.xml --media-only`` lists the included files whose shapes rcq leaves in
     (``media_only_includes``). A scene a.xml (a sphere of its own) includes b.xml, which holds no shape and
-    includes c.xml (a BSDF, no shape); and parts/p.xml (no shape) includes old.xml, ``<scene version="2.0.0">``
+    includes c.xml (a BSDF, no shape); and parts/p.xml (no shape) includes old.xml, ``<scene version="0.6.0">``
     with a rectangle. Before: ``['b.xml' (included within itself), 'parts/p.xml' (included within itself)]``:
     b.xml reaches no shape and includes nothing of itself; p.xml was named for old.xml's shapes, with the wrong
-    reason. Now: ``['old.xml' (in 'parts/p.xml': <scene version="2.0.0">, the scene's is 3.0.0)]`` alone."""
+    reason. Now: ``['old.xml' (in 'parts/p.xml': <scene version="0.6.0">, the scene's is 3.0.0)]`` alone (review182:
+    0.6.0, was 2.0.0, which Mitsuba reads as 3.0.0 and rcq now inlines)."""
     from rcq.io.scene import media_only_includes
 
     (tmp_path / "parts").mkdir()
@@ -129,10 +130,10 @@ def test_media_only_names_no_shape_free_include_and_the_right_file_of_another_ve
     _xml(tmp_path / "b.xml", '<include filename="c.xml"/>')
     _xml(tmp_path / "c.xml", '<bsdf type="diffuse" id="grey"/>')
     _xml(tmp_path / "parts" / "p.xml", '<include filename="old.xml"/>')
-    _xml(tmp_path / "parts" / "old.xml", '<shape type="rectangle"/>', version="2.0.0")
+    _xml(tmp_path / "parts" / "old.xml", '<shape type="rectangle"/>', version="0.6.0")
     assert media_only_includes(str(tmp_path / "a.xml")) == [
-        "'old.xml' (in 'parts/p.xml': <scene version=\"2.0.0\">, the scene's is 3.0.0)"]
-    _xml(tmp_path / "parts" / "old.xml", '<bsdf type="diffuse"/>', version="2.0.0")  # no shape there: none named
+        "'old.xml' (in 'parts/p.xml': <scene version=\"0.6.0\">, the scene's is 3.0.0)"]
+    _xml(tmp_path / "parts" / "old.xml", '<bsdf type="diffuse"/>', version="0.6.0")  # no shape there: none named
     assert media_only_includes(str(tmp_path / "a.xml")) == []
 
 

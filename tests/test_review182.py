@@ -155,3 +155,91 @@ def test_an_absorbing_fog_with_the_light_inside_leaves_nothing_out(tmp_path):
     scene = mi.load_file(path)
     pixels, names = light_pixels(scene, scene.integrator().renderer.grids(scene))
     assert names == [] and not pixels.any()
+
+
+# ---------------------------------------------------------------------------------------------------------
+# an <include>d file of version 2.1.0 in a 3.0.0 scene: Mitsuba reads it as the scene's
+
+
+_CAMERA = """<scene version="VERSION">
+    <sensor type="perspective">
+        <float name="fov" value="45"/>
+        <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="48"/></film>
+    </sensor>
+    <shape type="rectangle" id="backdrop">
+        <transform name="to_world"><scale value="3"/><translate z="-2"/></transform>
+        <bsdf type="diffuse"/>
+    </shape>
+</scene>
+"""
+
+_MAIN = """<scene version="3.0.0">
+    <default name="spp" value="16"/>
+    <integrator type="raycast"/>
+    <include filename="parts/camera.xml"/>
+    <emitter type="constant"><rgb name="radiance" value="1.0, 0.8, 0.6"/></emitter>
+    <medium type="heterogeneous" id="smoke">
+        <volume name="sigma_t" type="gridvolume">
+            <string name="filename" value="blob.vol"/>
+            <transform name="to_world"><translate value="-0.5, -0.5, -0.5"/><scale value="2"/></transform>
+        </volume>
+        <float name="albedo" value="0"/>
+        <float name="scale" value="4"/>
+    </medium>
+    <shape type="cube"><bsdf type="null"/><ref name="interior" id="smoke"/></shape>
+</scene>
+"""
+
+
+def _included_camera_scene(tmp_path, version: str) -> str:
+    """A 3.0.0 scene (a blob in a cube, absorbing) whose camera, and a diffuse backdrop behind the cube, are in
+    parts/camera.xml, ``<scene version="{version}">``, as a Mitsuba 2 user's camera file is."""
+    _fog_scene(tmp_path)  # its blob.vol
+    (tmp_path / "parts").mkdir()
+    (tmp_path / "parts" / "camera.xml").write_text(_CAMERA.replace("VERSION", version), encoding="utf-8")
+    (tmp_path / "main.xml").write_text(_MAIN, encoding="utf-8")
+    return str(tmp_path / "main.xml")
+
+
+def test_same_names_follows_mitsubas_upgrade_below_2():
+    """Mitsuba 3.9.1 upgrades a file's names where its version is below 2.0.0 alone (``transform_upgrade``):
+    2.0.0, 2.1.0, 3.0.0 and 3.5.2 are read alike, 0.6.0 and 1.9.9 alike, and the two groups differ; a version
+    that is no number is compared as written."""
+    from rcq.io.scene import same_names
+
+    for a, b in (("2.1.0", "3.0.0"), ("2.0.0", "3.0.0"), ("3.5.2", "3.0.0"), ("0.6.0", "1.9.9"), ("3.0", "3.0.0")):
+        assert same_names(a, b) and same_names(b, a), (a, b)
+    for a, b in (("0.6.0", "3.0.0"), ("1.9.9", "2.0.0"), ("0.5", "2.1.0")):
+        assert not same_names(a, b) and not same_names(b, a), (a, b)
+    assert same_names("x", "x") and not same_names("x", "3.0.0")
+
+
+def test_compare_finds_the_film_of_a_camera_included_from_a_2_1_0_file(tmp_path):
+    """A user keeps the camera of their Mitsuba 2 scenes in parts/camera.xml (``<scene version="2.1.0">``, a
+    64 x 48 film) and includes it in a new 3.0.0 scene; ``rcq render main.xml`` renders it (64 x 48). Before:
+    ``rcq compare main.xml --res 24`` said ``scene 'main.xml' has no <film> in a <sensor> to set the image size
+    of (nor has a file it includes)``, exit 2: rcq inlined included files of the scene's exact version alone,
+    though Mitsuba reads 2.1.0's names as 3.0.0's. Now the camera's film is found and made 24 x 18 (the film's
+    aspect), and the agreement is tested (--media-only, which leaves out the backdrop in that file)."""
+    from rcq.analysis.compare import run_compare
+
+    scene = _included_camera_scene(tmp_path, "2.1.0")
+    lines: list[str] = []
+    result = run_compare(scene, str(tmp_path / "cmp"), res=24, quick=True, progress=lines.append, media_only=True)
+    assert result["agreement"]["passed"], result["agreement"]
+    assert result["media_only"] == {"dropped": ["'backdrop' (Rectangle)"]}
+    assert any("at 24x18" in line for line in lines), lines
+
+
+def test_media_only_still_refuses_an_included_file_below_version_2(tmp_path):
+    """The control: the same camera file of version 0.6.0, whose names Mitsuba upgrades (camelCase to
+    snake_case) and rcq does not inline, keeps its backdrop under --media-only: refused, naming the file and
+    both versions, before rendering."""
+    from rcq.io.scene import media_only_includes
+
+    scene = _included_camera_scene(tmp_path, "0.6.0")
+    assert media_only_includes(scene) == ["'parts/camera.xml' (<scene version=\"0.6.0\">, the scene's is 3.0.0)"]
+    (tmp_path / "parts" / "camera.xml").write_text(_CAMERA.replace("VERSION", "2.1.0"), encoding="utf-8")
+    assert media_only_includes(scene) == []

@@ -246,19 +246,21 @@ def test_media_only_leaves_out_shapes_of_included_files_and_instances(tmp_path, 
 
 
 def test_media_only_names_an_included_file_of_another_version_and_what_to_do(tmp_path, capsys):
-    """The same scene whose parts/back.xml is ``<scene version="2.0.0">`` (Mitsuba reads its names by that
-    version; inlined into the 3.0.0 scene they would be read as 3.0.0's, so rcq leaves it as it is).
+    """The same scene whose parts/back.xml is ``<scene version="0.6.0">`` (Mitsuba reads its names by that
+    version, upgrading those of a file below 2.0.0; inlined into the 3.0.0 scene they would be read as 3.0.0's,
+    so rcq leaves it as it is; review182: a 2.x file is read as a 3.x one, and inlined, so this is 0.6.0, was
+    2.0.0).
 
     Before: "they are not top-level <shape>s of the scene file (an included file or a shape group); remove them
     from a copy of the scene". Now: exit 2 before rendering, naming the file, its version and the scene's, and
     the two ways out (the scene's version, or a copy without those shapes included in its place); the left
     shapes are the two of back.xml (the floor.xml it includes is not reached), the instance no longer."""
-    scene = _included_scene(tmp_path, version="2.0.0")
+    scene = _included_scene(tmp_path, version="0.6.0")
     rc, _, err = _run(["compare", scene, "-o", str(tmp_path / "out"), "--quick", "--res", "8", "--media-only"],
                       capsys)
     assert rc == 2, err
     assert "left in 2 shape(s) that are no medium's boundary ('backdrop' (Rectangle), 'floor' (Disk))" in err, err
-    assert "they are in 'parts/back.xml' (<scene version=\"2.0.0\">, the scene's is 3.0.0)" in err, err
+    assert "they are in 'parts/back.xml' (<scene version=\"0.6.0\">, the scene's is 3.0.0)" in err, err
     assert "give that file the scene's version" in err and "include the copy" in err, err
     assert not (tmp_path / "out").exists()
 

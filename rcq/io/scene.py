@@ -818,6 +818,26 @@ def _include_file(el, values: dict, folder: str) -> str | None:
     return name if os.path.isabs(name) else os.path.join(folder, name)
 
 
+def same_names(a: str | None, b: str | None) -> bool:
+    """Whether Mitsuba reads the property names of a ``<scene version="a">`` file as those of a ``version="b"``
+    one. Mitsuba 3.9.1 upgrades the nodes of a file below version 2.0.0 alone (``transform_upgrade`` in
+    ``src/core/parser.cpp``: camelCase names made snake_case, ``upgrade_from_v1``); every file of 2.0.0 or later
+    is read as it is, so a ``2.1.0`` file inlined into a ``3.0.0`` scene means the same (review182: a camera in
+    an ``<include>`` of version 2.1.0 was not found, and ``rcq compare`` said the scene "has no <film>").
+    A version that is not numbers compares as written."""
+    def old(v):
+        try:
+            parts = [int(x) for x in (v or "").strip().split(".")]
+        except ValueError:
+            return None
+        return (parts + [0, 0, 0])[:3] < [2, 0, 0] if parts else None
+
+    oa, ob = old(a), old(b)
+    if oa is None or ob is None:
+        return a == b
+    return oa == ob
+
+
 def _inlined(path: str, root, defines: dict | None, holds, every: bool, _seen=None):
     """The scene's XML tree (``root``, else parsed from ``path``) with the ``<include>``s of files that ``holds``
     (a test of a parsed file, its own includes inlined) replaced by their contents, as :func:`_sensor_inlined`
@@ -850,8 +870,8 @@ def _inlined(path: str, root, defines: dict | None, holds, every: bool, _seen=No
             inner = _root(full)
         except SceneError:
             continue  # Mitsuba says what is wrong with it when it loads the scene
-        if inner.tag != "scene" or inner.get("version") != root.get("version"):
-            continue  # another version's names (Mitsuba upgrades them per file): left to Mitsuba
+        if inner.tag != "scene" or not same_names(inner.get("version"), root.get("version")):
+            continue  # another version's names (Mitsuba upgrades those below 2.0.0, per file): left to Mitsuba
         inner = _inlined(full, copy.deepcopy(inner), {**{d.get("name"): d.get("value")
                                                          for d in inner.iter("default")}, **values},
                          holds, every, inner_seen)
@@ -990,7 +1010,7 @@ def media_only_includes(path: str, defines: dict | None = None) -> list[str]:
                     named.append(f"{el.get('filename')!r} ({where}included within itself)")
                 continue
             shapes, below = walk(full, inner, chain | {key}, values)
-            if inner.get("version") == version:  # inlined where it holds shapes: what it leaves is below it
+            if same_names(inner.get("version"), version):  # inlined where it holds shapes: what it leaves is below
                 reached, named = reached or shapes, named + below
             elif shapes:
                 reached = True
