@@ -243,3 +243,33 @@ def test_media_only_still_refuses_an_included_file_below_version_2(tmp_path):
     assert media_only_includes(scene) == ["'parts/camera.xml' (<scene version=\"0.6.0\">, the scene's is 3.0.0)"]
     (tmp_path / "parts" / "camera.xml").write_text(_CAMERA.replace("VERSION", "2.1.0"), encoding="utf-8")
     assert media_only_includes(scene) == []
+
+
+def test_compare_sizes_the_default_film_of_a_camera_without_one(tmp_path):
+    """A user's camera without ``<film>`` (Mitsuba gives it an hdrfilm of 768 x 576, which ``rcq render`` and
+    ``mi.load_file`` render). Before: ``rcq compare main.xml --res 24`` said ``has no <film> in a <sensor> to set
+    the image size of``, exit 2. Now the default film is the one sized: 24 x 18 (768 x 576's aspect, 4:3), and the
+    agreement is tested."""
+    import re
+
+    import mitsuba as mi
+
+    import rcq
+    from rcq.analysis.compare import run_compare
+    from rcq.io.scene import load_scene_with
+
+    _fog_scene(tmp_path)
+    text = re.sub(r"<film .*?</film>", "", SCENE, flags=re.S)
+    text = text.replace('value="0.8"/>', 'value="0"/>').replace('<emitter type="point">', '<emitter type="constant">'
+                                                                  '<rgb name="radiance" value="1"/></emitter>'
+                                                                  '<emitter type="point">')
+    text = text.replace("LX", "3").replace("LY", "3").replace("LZ", "3")
+    assert "<film" not in text
+    (tmp_path / "nofilm.xml").write_text(text, encoding="utf-8")
+    rcq.set_variant("llvm_ad_rgb")
+    assert tuple(mi.load_file(str(tmp_path / "nofilm.xml")).sensors()[0].film().size()) == (768, 576)
+    scene = load_scene_with(str(tmp_path / "nofilm.xml"), size=24)
+    assert tuple(scene.sensors()[0].film().size()) == (24, 18)
+    result = run_compare(str(tmp_path / "nofilm.xml"), str(tmp_path / "cmp"), res=24, quick=True,
+                         progress=lambda line: None)
+    assert result["agreement"]["passed"], result["agreement"]

@@ -1054,6 +1054,10 @@ def _box_filters(text: str) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
+#: the sensors that Mitsuba gives its default film (``hdrfilm``, 768 x 576) where the XML gives none
+_FILM_DEFAULTED = ("perspective", "thinlens", "orthographic")
+
+
 def _resized(path: str, size: int, defines: dict | None = None) -> str:
     """The scene's XML with its film's longer side ``size`` pixels and the other scaled to keep the film's
     aspect ratio (at least 1 pixel); ``$name`` sizes read from the scene's defaults and ``defines``."""
@@ -1061,6 +1065,12 @@ def _resized(path: str, size: int, defines: dict | None = None) -> str:
     import xml.etree.ElementTree as ET
 
     root = _sensor_inlined(path, defines=defines)
+    first = next(root.iter("sensor"), None)
+    if first is not None and first.get("type") in _FILM_DEFAULTED and next(first.iter("film"), None) is None:
+        # a camera without <film>: Mitsuba gives it its default, an hdrfilm of 768 x 576 (gaussian filter), which
+        # is the film to size (review182: "has no <film> ... to set the image size of", exit 2, where rcq render
+        # rendered the scene at 768x576)
+        ET.SubElement(first, "film", {"type": "hdrfilm"})
     sensor = next((sensor for sensor in root.iter("sensor") if next(sensor.iter("film"), None) is not None), None)
     film = None if sensor is None else next(sensor.iter("film"))
     if film is None:
