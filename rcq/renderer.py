@@ -198,6 +198,19 @@ def _volume_names(grids) -> str:
     return ", ".join(repr(g.shape_id or g.medium.id()) for g in grids)
 
 
+def _grid_named(g) -> str:
+    """A volume as its XML reads, for a message: its shape's id (``'box'``), else that shape's element and the
+    medium's id (``<shape type="cube"> (medium 'smoke')``; review182: "the medium of a shape", of a scene whose
+    medium has an id and whose one shape has none)."""
+    from rcq.volume.grid import shape_label
+
+    if g.shape_id:
+        return repr(g.shape_id)
+    label = shape_label(g.shapes[0]) if g.shapes else "a shape"
+    mid = g.medium.id() if g.medium is not None else ""
+    return f"{label} (medium {mid!r})" if mid else label
+
+
 class _Given:
     """A cache that holds one given value whatever the key (:meth:`VolumeRenderer.gradient_plan`)."""
 
@@ -1091,13 +1104,13 @@ class VolumeRenderer:
                 or (scene.environment() is not None and self.options.env_samples > 0)):
             need = scatter_samples_per_voxel(sigma_h)
             x, y, z = (int(v) for v in g.resolution)
-            name = g.shape_id or "a shape"
+            name = _grid_named(g)
             if g.medium.is_homogeneous() or (x, y, z) == (1, 1, 1):
                 kind, box = ("homogeneous", "its shape") if g.medium.is_homogeneous() else ("one-voxel", "its sigma_t")
-                what = (f"the {kind} medium of {name!r} scatters (albedo {said}) and is one voxel, {box}'s box "
+                what = (f"the {kind} medium of {name} scatters (albedo {said}) and is one voxel, {box}'s box "
                         f"({g.voxel_length:.3g} across)")
             else:
-                what = (f"the {x}x{y}x{z}-voxel medium of {name!r} scatters (albedo {said}), its voxels "
+                what = (f"the {x}x{y}x{z}-voxel medium of {name} scatters (albedo {said}), its voxels "
                         f"{g.voxel_length:.3g} across")
             top_f = next(float(o.hi) for o in OPTIONS if o.name == "samples_per_voxel")
             advice = (f"set samples_per_voxel to {_rate_to_say(need):g} or more ({need:.3g} meets "
@@ -1133,7 +1146,7 @@ class VolumeRenderer:
         # spectral variant was refused inside the march's loop, its OptionError two causes down Dr.Jit's
         # "dr.while_loop(): encountered an exception", where a delta light's was refused before it)
         refuse_spectral_scattering()
-        named = repr(g.shape_id) if g.shape_id else "a shape"  # (unquoted: no id; review153)
+        named = _grid_named(g)  # (unquoted: no id; review153)
         if g.albedo is None and (g.albedo_grid is None or not g.albedo_grid[4]):
             # a coloured albedo grid (its channels differ somewhere): the first channel would scatter as grey
             said = "an albedo that is not a constant"

@@ -9,6 +9,7 @@ have infinite variance); see :func:`test_a_point_light_inside_the_fog_is_compare
 import math
 
 import numpy as np
+import pytest
 
 from rcq.io.volfile import write_vol
 
@@ -273,3 +274,77 @@ def test_compare_sizes_the_default_film_of_a_camera_without_one(tmp_path):
     result = run_compare(str(tmp_path / "nofilm.xml"), str(tmp_path / "cmp"), res=24, quick=True,
                          progress=lambda line: None)
     assert result["agreement"]["passed"], result["agreement"]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# refusals name the XML element: a shape without an id, the medium's id
+
+
+_BOUNDED = """<scene version="3.0.0">
+    <integrator type="raycast"/>
+    <medium type="heterogeneous" id="smoke">
+        <volume name="sigma_t" type="gridvolume">
+            <string name="filename" value="blob.vol"/>
+            <transform name="to_world"><translate value="-0.5, -0.5, -0.5"/><scale value="2"/></transform>
+        </volume>
+        ALBEDO
+    </medium>
+    <sensor type="perspective">
+        <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
+    </sensor>
+    <emitter type="directional"><vector name="direction" x="0" y="-1" z="0"/></emitter>
+    <shape type="obj">
+        <string name="filename" value="cube.obj"/>
+        BSDF
+        <ref name="interior" id="smoke"/>
+    </shape>
+</scene>
+"""
+
+#: the unit cube [-1, 1]^3 as an OBJ, its faces wound counter-clockwise seen from outside (normals out)
+_CUBE_OBJ = ("v -1 -1 -1\nv 1 -1 -1\nv 1 1 -1\nv -1 1 -1\nv -1 -1 1\nv 1 -1 1\nv 1 1 1\nv -1 1 1\n"
+             "f 1 4 3\nf 1 3 2\nf 5 6 7\nf 5 7 8\nf 1 2 6\nf 1 6 5\nf 4 8 7\nf 4 7 3\nf 1 5 8\nf 1 8 4\n"
+             "f 2 3 7\nf 2 7 6\n")
+
+
+def _render_error(tmp_path, bsdf: str, albedo: str = '<float name="albedo" value="0"/>') -> str:
+    import mitsuba as mi
+
+    import rcq
+
+    rcq.set_variant("llvm_ad_rgb")
+    _fog_scene(tmp_path)
+    (tmp_path / "cube.obj").write_text(_CUBE_OBJ, encoding="utf-8")
+    (tmp_path / "obj.xml").write_text(_BOUNDED.replace("BSDF", bsdf).replace("ALBEDO", albedo), encoding="utf-8")
+    with pytest.raises(RuntimeError) as err:
+        mi.render(mi.load_file(str(tmp_path / "obj.xml")))
+    cause = err.value
+    while cause.__cause__ is not None:
+        cause = cause.__cause__
+    return str(cause)
+
+
+def test_a_dielectric_boundary_is_refused_naming_the_mesh_element(tmp_path):
+    """A user puts the medium in an OBJ mesh (no id) with ``<bsdf type="dielectric"/>`` (Mitsuba's heterogeneous
+    medium's documentation suggests one for an index-mismatched boundary) and renders with raycast. Before:
+    "the medium's shape 'OBJMesh' has a SmoothDielectric BSDF (a shape without <bsdf> gets Mitsuba's default
+    'diffuse'): ...": a class name that is no element of the XML, and a remark on a <bsdf> the user did write.
+    Now: "the medium's shape <shape type="obj"> 'cube.obj' has a SmoothDielectric BSDF: volpath renders it as a
+    surface, which raycast does not model; give the shape <bsdf type="null"/>"; the remark on Mitsuba's default
+    comes where the shape has no <bsdf> (a SmoothDiffuse)."""
+    said = _render_error(tmp_path, '<bsdf type="dielectric"/>')
+    assert "the medium's shape <shape type=\"obj\"> 'cube.obj' has a SmoothDielectric BSDF: volpath" in said, said
+    assert "OBJMesh" not in said and "default 'diffuse'" not in said, said
+    said = _render_error(tmp_path, "")
+    assert ("<shape type=\"obj\"> 'cube.obj' has a SmoothDiffuse BSDF (a shape without <bsdf> gets Mitsuba's "
+            "default 'diffuse')") in said, said
+
+
+def test_a_refused_albedo_names_the_medium_id(tmp_path):
+    """The medium 'smoke' (an id; its shape has none) with the RGB albedo 0.9, 0.5, 0.2 under a sun. Before:
+    "single scattering takes a grey albedo; the medium of a shape has the RGB albedo (0.9, 0.5, 0.2) ...". Now:
+    "the medium of <shape type="obj"> 'cube.obj' (medium 'smoke') has the RGB albedo ..."."""
+    said = _render_error(tmp_path, '<bsdf type="null"/>', albedo='<rgb name="albedo" value="0.9, 0.5, 0.2"/>')
+    assert "the medium of <shape type=\"obj\"> 'cube.obj' (medium 'smoke') has the RGB albedo (0.9, 0.5, 0.2)" \
+        in said, said

@@ -300,7 +300,7 @@ def check_unseen_media(scene, grids) -> None:
     shapes (:func:`volume_shapes`)."""
     ours = {g.medium.ptr for g in grids}
     where = [(f"the medium of sensor {s.id() or i!r}", s.get_medium()) for i, s in enumerate(scene.sensors())]
-    where += [(f"the exterior of shape {sh.id() or sh.class_name()!r}", sh.exterior_medium())
+    where += [(f"the exterior of shape {shape_label(sh)}", sh.exterior_medium())
               for sh in scene.shapes() if sh.is_medium_transition()]
     for what, med in where:
         if med is not None and med.ptr not in ours:
@@ -308,6 +308,34 @@ def check_unseen_media(scene, grids) -> None:
                 f"the medium {med.id() or med.class_name()!r}, {what}, is no shape's interior: volpath attenuates "
                 "rays in it, rcq reads only media inside shapes (a shape's interior, which a sensor's medium "
                 "or an exterior may name); put it inside a shape or remove the reference")
+
+
+#: Mitsuba 3.9.1's shape classes by the ``<shape type="...">`` that makes them
+_SHAPE_TYPES = {"OBJMesh": "obj", "PLYMesh": "ply", "SerializedMesh": "serialized", "Sphere": "sphere",
+                "Cube": "cube", "Cylinder": "cylinder", "Disk": "disk", "Rectangle": "rectangle",
+                "SDFGrid": "sdfgrid", "Ellipsoids": "ellipsoids", "EllipsoidsMesh": "ellipsoidsmesh"}
+
+
+def shape_label(sh) -> str:
+    """The shape as its XML element reads, for a message: its id, quoted (``'box'``), or where it has none, its
+    ``<shape type="...">`` and a mesh's file name (Mitsuba names a mesh by its file: ``<shape type="obj">
+    'cube.obj'``). Before review182 a shape without an id was its class, ``'OBJMesh'``, which names no element
+    of the user's XML."""
+    if sh.id():
+        return repr(sh.id())
+    cls = sh.class_name()
+    kind = _SHAPE_TYPES.get(cls)
+    if kind is None:
+        return repr(cls)
+    label = f'<shape type="{kind}">'
+    if sh.is_mesh():
+        import re
+
+        head = str(sh).split("\n", 3)[:3]
+        name = next((m.group(1) for line in head if (m := re.match(r'\s*name = "(.*)",?$', line))), "")
+        if name and name != kind:
+            label += f" {name!r}"
+    return label
 
 
 def index_matched(sh) -> str | None:
@@ -382,9 +410,11 @@ def _check_null_bsdfs(shapes) -> None:
         bsdf = shape.bsdf()
         if bsdf is None or int(bsdf.flags()) & ~int(sides) == int(mi.BSDFFlags.Null):
             continue
+        default = (" (a shape without <bsdf> gets Mitsuba's default 'diffuse')"
+                   if bsdf.class_name() == "SmoothDiffuse" else "")
         raise SceneError(
-            f"the medium's shape {shape.id() or shape.class_name()!r} has a {bsdf.class_name()} BSDF (a shape "
-            "without <bsdf> gets Mitsuba's default 'diffuse'): volpath renders it as a surface, which raycast "
+            f"the medium's shape {shape_label(shape)} has a {bsdf.class_name()} BSDF{default}: volpath renders it "
+            "as a surface, which raycast "
             "does not model; give the shape <bsdf type=\"null\"/> (a medium's boundary with no surface)")
     for shape in shapes:
         # an area emitter on the medium's boundary: volpath draws its light where the camera rays (and the
@@ -392,7 +422,7 @@ def _check_null_bsdfs(shapes) -> None:
         emitter = shape.emitter()
         if emitter is not None:
             raise SceneError(
-                f"the medium's shape {shape.id() or shape.class_name()!r} is an emitter ({emitter.class_name()}): "
+                f"the medium's shape {shape_label(shape)} is an emitter ({emitter.class_name()}): "
                 "volpath draws its surface's light (and lights the medium with it), which raycast does not model; "
                 "remove the <emitter> from the medium's shape (raycast draws the medium alone; a separate shape "
                 "carrying the light is not drawn either)")
@@ -663,7 +693,7 @@ def _check_outward(scene, shapes) -> None:
         for shape, around in zip(turned, hollows_of(scene, turned, shapes), strict=True):
             if around is None:
                 raise SceneError(
-                    f"the medium's shape {shape.id() or shape.class_name()!r} is inside out: its normals point "
+                    f"the medium's shape {shape_label(shape)} is inside out: its normals point "
                     "inwards (a to_world that mirrors, i.e. a negative scale or determinant, turns them in in "
                     "Mitsuba; or flip_normals=true; or a mesh wound clockwise), so volpath takes its interior "
                     "medium to lie outside it (rays leaving it carry the medium away and render black); mirror the "
