@@ -348,3 +348,50 @@ def test_a_refused_albedo_names_the_medium_id(tmp_path):
     said = _render_error(tmp_path, '<bsdf type="null"/>', albedo='<rgb name="albedo" value="0.9, 0.5, 0.2"/>')
     assert "the medium of <shape type=\"obj\"> 'cube.obj' (medium 'smoke') has the RGB albedo (0.9, 0.5, 0.2)" \
         in said, said
+
+
+# ---------------------------------------------------------------------------------------------------------
+# an index-matched thindielectric (int_ior = ext_ior) as the medium's boundary
+
+
+_THIN = '<bsdf type="thindielectric"><float name="int_ior" value="IOR"/><float name="ext_ior" value="1"/></bsdf>'
+
+
+def test_an_index_matched_thindielectric_boundary_renders_as_a_null_one(tmp_path):
+    """A user writes the medium's boundary as Mitsuba's thin dielectric with equal indices (int_ior = ext_ior =
+    1, an index-matched sheet around the medium) under a sun. Before: refused, "the medium's shape ... has a
+    ThinDielectric BSDF ...: volpath renders it as a surface, which raycast does not model". But volpath renders
+    it as the null boundary (eta 1: Fresnel reflectance 0, camera rays straight on with weight 1, shadow rays
+    through its null lobe of weight 1 - r = 1): measured on a 16^3 blob, albedo 0, 32 x 32, 8 x 512 spp, image
+    mean 0.7170345 with it and 0.71703446 with a null BSDF (+- 1.0e-4), and under a sun, a point and a spot light
+    (albedo 0.8) 0.007857302 both. Now it renders, raycast's image that of the null boundary bit for bit here,
+    and volpath's mean the same within its noise."""
+    import mitsuba as mi
+
+    import rcq
+
+    rcq.set_variant("llvm_ad_rgb")
+    _fog_scene(tmp_path)
+    (tmp_path / "cube.obj").write_text(_CUBE_OBJ, encoding="utf-8")
+    images = {}
+    for name, bsdf in (("null", '<bsdf type="null"/>'), ("thin", _THIN.replace("IOR", "1"))):
+        text = _BOUNDED.replace("BSDF", bsdf).replace("ALBEDO", '<float name="albedo" value="0.8"/>')
+        (tmp_path / f"{name}.xml").write_text(text, encoding="utf-8")
+        scene = mi.load_file(str(tmp_path / f"{name}.xml"))
+        images[name] = np.array(mi.render(scene, spp=4, seed=3))
+        vp = mi.load_dict({"type": "volpath", "max_depth": 2})
+        images[name + "_vp"] = np.array([np.array(mi.render(scene, integrator=vp, spp=256, seed=s))
+                                         for s in range(4)]).mean(axis=(1, 2, 3))
+    assert images["null"].mean() > 1e-3  # (a sun from above: 0.0038)
+    assert np.array_equal(images["thin"], images["null"])
+    vt, vn = images["thin_vp"], images["null_vp"]
+    se = math.sqrt((vt.var(ddof=1) + vn.var(ddof=1)) / 4)
+    assert abs(vt.mean() - vn.mean()) <= 5 * se + 1e-6, (vt, vn)
+    assert abs(vt.mean() - images["thin"].mean()) < 0.1 * images["thin"].mean()  # (single scattering, both)
+
+
+def test_a_thindielectric_boundary_that_refracts_is_still_refused(tmp_path):
+    """The control: int_ior 1.33 (water) against 1: a reflecting sheet (Fresnel reflectance 4 % head on) that
+    volpath draws; refused as before, naming the mesh element."""
+    said = _render_error(tmp_path, _THIN.replace("IOR", "1.33"))
+    assert "the medium's shape <shape type=\"obj\"> 'cube.obj' has a ThinDielectric BSDF: volpath renders it" in said

@@ -410,6 +410,11 @@ def _check_null_bsdfs(shapes) -> None:
         bsdf = shape.bsdf()
         if bsdf is None or int(bsdf.flags()) & ~int(sides) == int(mi.BSDFFlags.Null):
             continue
+        if index_matched(shape) == "ThinDielectric":
+            # eta 1: volpath's camera rays go straight through it with weight 1 and its shadow rays cross its null
+            # lobe (1 - r = 1), as through a null BSDF (review182: refused as "a surface", where volpath's image
+            # is the null boundary's: 0.8964 both, absorbing; under a sun, a point and a spot light, see the test)
+            continue
         default = (" (a shape without <bsdf> gets Mitsuba's default 'diffuse')"
                    if bsdf.class_name() == "SmoothDiffuse" else "")
         raise SceneError(
