@@ -587,7 +587,7 @@ def undrawn_pixels(scene, sub: int | None = None, max_hits: int = MAX_HITS) -> t
 LIGHT_PIXEL_MARGIN = 1
 
 
-def light_pixels(scene, grids, sub: int | None = None, margin: int = LIGHT_PIXEL_MARGIN) -> tuple:
+def light_pixels(scene, grids, sub: int | None = None, margin: int = LIGHT_PIXEL_MARGIN, view=None) -> tuple:
     """``(pixels (H, W), names)``: the pixels whose camera rays pass by a ``point`` or ``spot`` light that lies
     inside a scattering volume (in one of its shapes and in its box), with ``margin`` pixels around them, and the
     lights' names. A vertex at distance r from the light receives its intensity over r^2; along a ray passing at
@@ -600,11 +600,13 @@ def light_pixels(scene, grids, sub: int | None = None, margin: int = LIGHT_PIXEL
     image mean failed at p = 0.0068, the light's pixel 3.70 in raycast at 16 spp against 2.59 in volpath at 16k;
     at 65536 spp a batch, 8 batches, 2.76 to 2.90 against 2.72 +- 0.06: the same pixel value, its estimates'
     spread the heavy tail). The neighbours' rays pass within one pixel's footprint: their variance is finite but
-    heavy-tailed (volpath's as 1 / d_min)."""
+    heavy-tailed (volpath's as 1 / d_min). ``view``: the scene whose camera rays and film filter count (the
+    agreement's copy with a box filter), where ``scene`` holds the shapes of ``grids`` (default: ``scene``)."""
     from rcq.march.extent import point_inside_shape
     from rcq.march.lights import scene_lights
 
-    film = scene.sensors()[0].film()
+    view = scene if view is None else view
+    film = view.sensors()[0].film()
     W, H = (int(v) for v in film.crop_size())
     out = np.zeros((H, W), bool)
     inside = []
@@ -622,7 +624,7 @@ def light_pixels(scene, grids, sub: int | None = None, margin: int = LIGHT_PIXEL
                 break
     if not inside:
         return out, []
-    ray, W, H, sub = _camera_rays(scene, sub)
+    ray, W, H, sub = _camera_rays(view, sub)
     o = np.stack([np.asarray(c, np.float64) for c in (ray.o.x, ray.o.y, ray.o.z)], axis=-1)
     d = np.stack([np.asarray(c, np.float64) for c in (ray.d.x, ray.d.y, ray.d.z)], axis=-1)
     n = H * sub * W * sub
@@ -1229,7 +1231,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
             "from the scene (or a copy of it) to compare the medium, or add --media-only (both renders leave out "
             "the shapes that are no medium's boundary, a backdrop with them)")
     # the pixels by a point or spot light inside a scattering medium: both renderers' variance is infinite there
-    lit, lit_names = light_pixels(agree_scene, grids) if scattering else (np.zeros_like(mask), [])
+    lit, lit_names = light_pixels(scene, grids, view=agree_scene) if scattering else (np.zeros_like(mask), [])
     if lit.any() and not (mask & ~escapes & ~boxed & ~undrawn & ~lit).any():
         raise OptionError(
             f"compare: every pixel that sees a medium is left out of the agreement, so nothing would be tested: "
