@@ -198,7 +198,7 @@ def _volume_names(grids) -> str:
     return ", ".join(repr(g.shape_id or g.medium.id()) for g in grids)
 
 
-def _grid_named(g) -> str:
+def grid_label(g) -> str:
     """A volume as its XML reads, for a message: its shape's id (``'box'``), else that shape's element and the
     medium's id (``<shape type="cube"> (medium 'smoke')``; review182: "the medium of a shape", of a scene whose
     medium has an id and whose one shape has none)."""
@@ -1104,7 +1104,7 @@ class VolumeRenderer:
                 or (scene.environment() is not None and self.options.env_samples > 0)):
             need = scatter_samples_per_voxel(sigma_h)
             x, y, z = (int(v) for v in g.resolution)
-            name = _grid_named(g)
+            name = grid_label(g)
             if g.medium.is_homogeneous() or (x, y, z) == (1, 1, 1):
                 kind, box = ("homogeneous", "its shape") if g.medium.is_homogeneous() else ("one-voxel", "its sigma_t")
                 what = (f"the {kind} medium of {name} scatters (albedo {said}) and is one voxel, {box}'s box "
@@ -1146,7 +1146,7 @@ class VolumeRenderer:
         # spectral variant was refused inside the march's loop, its OptionError two causes down Dr.Jit's
         # "dr.while_loop(): encountered an exception", where a delta light's was refused before it)
         refuse_spectral_scattering()
-        named = _grid_named(g)  # (unquoted: no id; review153)
+        named = grid_label(g)  # (unquoted: no id; review153)
         if g.albedo is None and (g.albedo_grid is None or not g.albedo_grid[4]):
             # a coloured albedo grid (its channels differ somewhere): the first channel would scatter as grey
             said = "an albedo that is not a constant"

@@ -395,3 +395,21 @@ def test_a_thindielectric_boundary_that_refracts_is_still_refused(tmp_path):
     volpath draws; refused as before, naming the mesh element."""
     said = _render_error(tmp_path, _THIN.replace("IOR", "1.33"))
     assert "the medium's shape <shape type=\"obj\"> 'cube.obj' has a ThinDielectric BSDF: volpath renders it" in said
+
+
+def test_compare_names_a_medium_without_extinction_by_its_element(tmp_path):
+    """``rcq compare`` of the OBJ cube's medium 'smoke' at scale 0 (its shape without an id). Before: "no medium has
+    any extinction ('(no id)': scale 0, ...)". Now: "(<shape type="obj"> 'cube.obj' (medium 'smoke'): scale 0,
+    ...)"."""
+    from rcq.analysis.compare import run_compare
+    from rcq.errors import OptionError
+
+    _fog_scene(tmp_path)
+    (tmp_path / "cube.obj").write_text(_CUBE_OBJ, encoding="utf-8")
+    text = _BOUNDED.replace("BSDF", '<bsdf type="null"/>').replace(
+        "ALBEDO", '<float name="albedo" value="0"/><float name="scale" value="0"/>').replace(
+        '<emitter type="directional">', '<emitter type="constant"/><emitter type="directional">')
+    (tmp_path / "zero.xml").write_text(text, encoding="utf-8")
+    with pytest.raises(OptionError, match=r"no medium has any extinction \(<shape type=\"obj\"> 'cube.obj' "
+                                          r"\(medium 'smoke'\): scale 0,"):
+        run_compare(str(tmp_path / "zero.xml"), str(tmp_path / "cmp"), res=8, quick=True, progress=lambda s: None)

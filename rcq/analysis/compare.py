@@ -68,6 +68,7 @@ from rcq.io import images as io
 from rcq.io.scene import integrator_name, load_scene_with, render
 from rcq.march.extent import clip_in_medium, sensor_position
 from rcq.optics.phase import hg_ref
+from rcq.renderer import grid_label
 from rcq.volume.grid import undrawn_shapes
 
 F_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
@@ -1161,7 +1162,7 @@ def _compare(scene_path: str, put, *, res: int, quick: bool, defines, raycast_op
                           + (f"the {inside}" if inside else "point the sensor's to_world at the medium, or move "
                              "its shape into the view"))
     if all(g.scale * float(np.max(g.data, initial=0.0)) <= 0.0 for g in grids):  # nothing attenuates or scatters
-        said = ", ".join(f"{g.shape_id or '(no id)'!r}: scale {g.scale:g}, largest sigma_t "
+        said = ", ".join(f"{grid_label(g)}: scale {g.scale:g}, largest sigma_t "
                          f"{float(np.max(g.data, initial=0.0)):g}" for g in grids)
         raise OptionError(f"compare: no medium has any extinction ({said}): raycast and volpath both render the "
                           "environment exactly, and the test would PASS on 0 values whatever raycast does; give "
@@ -1530,7 +1531,7 @@ def dense_medium_check(scene, grids, mask, quick: bool, progress, volpath_spp: i
             "a medium's box")
     what = (f"volpath is expected to make {mean:.3g} null collisions a path (mean over the medium's pixels; up to "
             f"{peak:.3g}{seen}), {total:.3g} in compare's {paths} paths a pixel: the medium "
-            f"{dense.shape_id or '(no id)'!r} has majorant {mu:.3g} (scale {dense.scale:g} x largest sigma_t "
+            f"{grid_label(dense)} has majorant {mu:.3g} (scale {dense.scale:g} x largest sigma_t "
             f"{float(np.max(dense.data, initial=0.0)):g}) over a box {diagonal:.3g} across, and a path makes a "
             "tentative collision every 1/majorant where the medium is thinner than that")
     one = n_sum * volpath_paths(quick, 1)
