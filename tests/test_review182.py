@@ -364,8 +364,8 @@ def test_an_index_matched_thindielectric_boundary_renders_as_a_null_one(tmp_path
     it as the null boundary (eta 1: Fresnel reflectance 0, camera rays straight on with weight 1, shadow rays
     through its null lobe of weight 1 - r = 1): measured on a 16^3 blob, albedo 0, 32 x 32, 8 x 512 spp, image
     mean 0.7170345 with it and 0.71703446 with a null BSDF (+- 1.0e-4), and under a sun, a point and a spot light
-    (albedo 0.8) 0.007857302 both. Now it renders, raycast's image that of the null boundary bit for bit here,
-    and volpath's mean the same within its noise."""
+    (albedo 0.8) 0.007857302 both. Now it renders, raycast's image that of the null boundary (to float32 rounding:
+    the film's gaussian filter sums in the threads' order), and volpath's mean the same within its noise."""
     import mitsuba as mi
 
     import rcq
@@ -383,7 +383,9 @@ def test_an_index_matched_thindielectric_boundary_renders_as_a_null_one(tmp_path
         images[name + "_vp"] = np.array([np.array(mi.render(scene, integrator=vp, spp=256, seed=s))
                                          for s in range(4)]).mean(axis=(1, 2, 3))
     assert images["null"].mean() > 1e-3  # (a sun from above: 0.0038)
-    assert np.array_equal(images["thin"], images["null"])
+    # the same image to float32 rounding: the default gaussian film's pixels sum their samples in the order the
+    # render threads race for (README, "to float32 rounding")
+    assert np.allclose(images["thin"], images["null"], rtol=1e-5, atol=1e-9)
     vt, vn = images["thin_vp"], images["null_vp"]
     se = math.sqrt((vt.var(ddof=1) + vn.var(ddof=1)) / 4)
     assert abs(vt.mean() - vn.mean()) <= 5 * se + 1e-6, (vt, vn)
