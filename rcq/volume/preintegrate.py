@@ -82,7 +82,10 @@ def build_tables(tf, lo: float, hi: float, n: int, length_over_h: float, substep
     from rcq.optics.transfer import LinearTF, WindowTF
 
     if type(tf) is LinearTF:
-        return _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt)
+        # (a range derivative: the pieces' end opacities clipped with the derivative passed, as the TF's own
+        # derivatives take them: an end at a point of opacity 0 rounds to 0 or an ulp below, where Dr.Jit's clip
+        # gave it the derivative 0, review178; the values are the same bits)
+        return _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt, tie_inside=wrt in ("lo", "hi"))
     if type(tf) is WindowTF:
         return _build_table_pieces(tf, lo, hi, n, length_over_h, substeps, wrt)
     return _build_table_midpoint(tf, lo, hi, n, length_over_h, substeps, wrt)
@@ -520,13 +523,18 @@ def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp
 def _piece_end(u, u_cut, u_brk, u_end):
     r"""The end of the piece that starts at ``u``: the least of the next cut ``u_cut``, the next break ``u_brk``
     and the entry's end ``u_end``, at least ``u``, its derivative that of the end it is, ties taken in the order
-    ``u_end``, ``u_brk``, ``u_cut``: an entry ends at u = 1 whatever its values (a cut that lands on it
+    ``u``, ``u_end``, ``u_brk``, ``u_cut``: an entry ends at u = 1 whatever its values (a cut that lands on it
     exactly, :math:`u_{brk} + k\,w` = 1 after a break, does not move it), and a piece that ends at a break
     moves with the break. ``dr.minimum``'s derivative at a tie took the other operand's: 1.5 to 2.4 % of a
-    64-entry table's derivatives with respect to its range were wrong, by up to 2.1 (review117). The value is
+    64-entry table's derivatives with respect to its range were wrong, by up to 2.1 (review117). A break at the
+    piece's start (an entry that starts at a control point: the TF's last point at the table's upper end, s_f =
+    hi, falling) gives an empty piece, which keeps u's derivative: the break's (70 at 64 entries) made the empty
+    piece's end move while its depth and colour, 0 by ``width > 0``, did not, so every such entry's derivative by
+    hi was off, -20.5 against the pre-integral's 3.25 (review178). The value is
     ``maximum(minimum(minimum(u_cut, u_brk), u_end), u)``, bit for bit."""
     v = dr.maximum(dr.minimum(dr.minimum(u_cut, u_brk), u_end), u)
-    return dr.select(v == u_end, u_end, dr.select(v == u_brk, u_brk, dr.select(v == u_cut, u_cut, u)))
+    return dr.select(v == u, u, dr.select(v == u_end, u_end, dr.select(v == u_brk, u_brk,
+                                                                       dr.select(v == u_cut, u_cut, u))))
 
 
 def _const(values, wrt):

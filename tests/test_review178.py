@@ -1,0 +1,176 @@
+r"""review178: a Mitsuba user optimising with Dr.Jit (issue 17's user), ``order="preintegrated"`` and the table's
+range, and the other user steps of the review.
+
+**The table's range derivatives where the TF has control points at the data's least and largest values** (the
+common setup: data normalised to [0, 1], a TF from 0 to 1). The user's steps: ``params = mi.traverse(scene)``,
+``dr.enable_grad(params['cube.interior_medium.sigma_t.data'])``, ``params.update()``, render, ``dr.backward``,
+with ``order="preintegrated"``. The table spans the data's range [lo, hi] and each entry's derivative by lo and hi
+(``range_derivatives``: forward-mode AD of the table's own float32 build) carries the least and largest voxels'
+share. Two of those derivatives were wrong:
+
+* an entry that starts at a control point at the range's end (falling from the TF's point at hi, s_f = hi >
+  s_b, or rising from one at lo): its first piece is empty (the break at u = 0), and ``_piece_end`` gave that
+  empty piece's end the break's derivative (-1/d, 63 to 70 at 64 entries), while its depth and colour (0 by
+  ``width > 0``) kept none: over [0, 1] with the blob's TF (below), entry (63, 62)'s d alpha/d hi was -20.2
+  against the pre-integral's 0.397 (both one-sided differences agree: the TF is continuous across its last
+  point). Now an empty piece keeps u's derivative;
+* an entry that ends at an opacity-0 point at lo, falling: its last piece's end opacity, extrapolated from the
+  piece's quarter points, rounds to 0 or an ulp below, and Dr.Jit's clip to [0, 1] gave it the derivative 0
+  (the leftover of review159's ``clip01``, which the TF's own derivatives took): entry (1, 0)'s d alpha/d lo
+  0.592 against 1.190. Now the range build clips with ``clip01`` as the TF's derivatives do (the same bits).
+
+On a 6^3 blob (160 background voxels at 0, its one largest voxel 1, TF "0 ... 0; 0.5 ... 0.6; 1 ... 0.8") the
+largest voxel's gradient was 2.4729 against the float64 twin's 2.48035 (3.2e-4 of the largest, above
+tests/test_gradients.py's 2e-4), now 2.48037 (1e-6); the background's (its 160 voxels moved together) was
+-81.41, matching neither side of its kink (the twin: -89.45 from below, -160.6 from above: the TF's opacity
+rises from 0 at the data's least value), now -89.453, the clamped side's as README says.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from rcq.march.march_ref import march_ref, preintegral_ref
+from tests.conftest import grid_scene
+
+KEY = "cube.interior_medium.sigma_t.data"
+ENV = np.array([0.5, 0.7, 1.0])
+#: tests/test_gradients.py's tolerance (float32 kernel against the float64 twin, relative to the largest entry)
+TOL = 2e-4
+
+
+def _table_derivatives(points, lo, hi, n=64):
+    """(got, ref, kink) per derivative (lo, hi): ``range_derivatives``' (C, alpha) against the float64
+    pre-integral's central differences (h = 1e-6) through the entries' end values lo + i (hi - lo)/(n - 1)
+    (``preintegral_ref`` shares no code with the build); ``kink`` marks the two constant entries at the range's
+    ends, (0, 0) and (n-1, n-1), whose derivative is one-sided (the TF's slope jumps at its end points)."""
+    from rcq.options import RaycastOptions
+    from rcq.volume.preintegrate import range_derivatives
+
+    opts = RaycastOptions(order="preintegrated", tf="linear", tf_points=points)
+    D, _ = range_derivatives(opts.tf, lo, hi, n, 1.0)
+    D = np.array(D, dtype=np.float64).reshape(n * n, 8)
+    i, j = np.arange(n * n) // n, np.arange(n * n) % n
+    out = []
+    for k in range(2):
+        h = 1e-6
+        dlo, dhi = (h, 0.0) if k == 0 else (0.0, h)
+
+        def entry(sign, dlo=dlo, dhi=dhi):
+            a, b = lo + sign * dlo, hi + sign * dhi
+            C, tau = preintegral_ref(opts.tf, a + i * (b - a) / (n - 1), b - (n - 1 - j) * (b - a) / (n - 1), 1.0,
+                                     depth=True)
+            return np.c_[C, -np.expm1(-tau)]
+
+        ref = (entry(1) - entry(-1)) / (2 * h)
+        out.append((D[:, 4 * k:4 * k + 4], ref))
+    kink = ((i == 0) & (j == 0)) | ((i == n - 1) & (j == n - 1))
+    return out, kink, i, j
+
+
+@pytest.mark.parametrize("points", ["0.05 0.1 0.2 0.9 0.0; 0.37 0.9 0.4 0.1 0.6; 0.61 0.5 0.5 0.5 0.0; "
+                                    "0.95 0.95 0.9 0.2 0.8",
+                                    "0.05 0.1 0.2 0.9 0.3; 0.37 0.9 0.4 0.1 0.6; 0.61 0.5 0.5 0.5 0.0; "
+                                    "0.95 0.95 0.9 0.2 0.0"], ids=["zero_at_lo", "zero_at_hi"])
+def test_range_derivatives_with_control_points_at_the_ranges_ends(points):
+    """A 64-entry table over [0.05, 0.95] with TF points at both ends (opacity 0 at one, 0.8 or 0.3 at the other,
+    another opacity-0 point inside). Every entry's derivative by lo and by hi against the float64
+    pre-integral's central differences, within 2e-3 of the channel's largest (test_review117's tolerance), but
+    the two kinks. Before: zero_at_lo 25 entries (d/dlo) and 63 (d/dhi) off by more than 1e-3 of the largest,
+    the worst 0.52 and 10.4 of it (entry (1, 0), falling onto the opacity-0 point at lo: d alpha/d lo 0.927
+    against 1.860; entry (63, 62), falling from the point at hi: d alpha/d hi -22.06 against 2.337); zero_at_hi
+    63 (d/dlo), the worst 17.5 of the largest (entry (0, 1), rising from the opacity-0.3 point at lo: d alpha/d
+    lo 18.24 against 0.930). Measured after: within 1.3e-4 of the largest (the entries away from the ends as
+    before)."""
+    (lo_d, hi_d), kink, i, j = _table_derivatives(points, 0.05, 0.95)
+    for name, (got, ref) in (("lo", lo_d), ("hi", hi_d)):
+        big = np.abs(ref[~kink]).max(axis=0)
+        err = np.abs(got - ref)[~kink].max(axis=0) / big
+        print(f"d/d{name}: error / largest per channel {err}")
+        assert big.max() > 1.0  # the range moves the entries
+        assert np.all(err < 2e-3)
+    n = 64
+    # the entries named above, their opacity's derivative (the reference's magnitude checked: these compare)
+    cases = ([(1 * n + 0, lo_d, 1.860), ((n - 1) * n + n - 2, hi_d, 2.337)] if "0.0; 0.37" in points
+             else [(0 * n + 1, lo_d, 0.930)])
+    for e, (got, ref), want in cases:
+        assert abs(ref[e, 3] - want) < 1e-3
+        assert abs(got[e, 3] - ref[e, 3]) < 2e-3 * abs(ref[e, 3])
+
+
+def _blob(N=6):
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, N)] * 3, indexing="ij")
+    data = np.clip(1.2 - 1.3 * np.sqrt(x ** 2 + y ** 2 + z ** 2), 0, None)
+    data = (data / data.max()).astype(np.float32)
+    data[data >= 1.0] = 0.97
+    data[2, 2, 2] = 1.0  # one largest voxel (a tie would share its derivative)
+    return data
+
+
+def test_blob_normalised_to_0_1_least_and_largest_voxels_gradient():
+    """The user's scene: a 6^3 blob normalised to [0, 1] (160 background voxels at exactly 0, one voxel at 1), a
+    TF from 0 (opacity 0) to 1 (opacity 0.8), ``order="preintegrated"``, a 64-entry table; the gradient of
+    sum dL . L over 256 random rays (the replay's ``renderer.backward``, which ``dr.backward`` of
+    ``mi.render``'s image runs) against the float64 twin (``rcq.march.march_ref``: its own table from the
+    perturbed data's range), h = 1e-6.
+
+    * the largest voxel: the twin's one-sided differences agree (2.480311, 2.480386: the TF is continuous at its
+      last point), so its central difference is the reference, within TOL of the largest entry. Before:
+      2.472874 (3.2e-4 of it); now 2.480366 (1.1e-6);
+    * the background (its 160 voxels along one direction, the least value with them): a kink, the TF's
+      opacity rising from 0 at it: the twin's left difference -89.452 (the clamped side, below the TF's first
+      point), its right -160.59. README: "a point of opacity 0 at the data's least value takes the clamped side's
+      derivative". Before: -81.409, neither; now -89.453 (7e-6 relative of the left).
+    """
+    data = _blob()
+    TF = "0 0.1 0.2 0.9 0.0; 0.5 0.9 0.4 0.1 0.6; 1 0.95 0.9 0.2 0.8"
+    sc = mi.load_dict(grid_scene(data, integrator={"type": "raycast", "tf": "linear", "tf_points": TF,
+                                                   "order": "preintegrated", "preintegration_table": 64},
+                                 env=ENV.tolist()))
+    rng = np.random.default_rng(11)
+    n = 256
+    o = rng.normal(size=(n, 3))
+    o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = rng.uniform(-0.6, 0.6, (n, 3)) - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    dL = rng.uniform(0, 1, (n, 3))
+    params = mi.traverse(sc)
+    dr.enable_grad(params[KEY])
+    params.update()
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    R = sc.integrator().renderer
+    R.backward(sc, ray, None, mi.Color3f(*dL.T.astype(np.float32)))
+    g = np.array(dr.grad(params[KEY]), np.float64).reshape(data.shape)
+    grid = R.grid(sc)
+
+    def twin(x):
+        kept = grid.data
+        grid.data = x
+        try:
+            C, T = march_ref(grid, R.options, o, d)
+        finally:
+            grid.data = kept
+        return float(np.sum(dL * (C + T[:, None] * ENV)))
+
+    h = 1e-6
+    x = data.astype(np.float64)
+    f0 = twin(x)
+    scale = np.abs(g).max()
+    top = (data == 1.0).astype(np.float64)
+    assert top.sum() == 1
+    right, left = (twin(x + h * top) - f0) / h, (f0 - twin(x - h * top)) / h
+    got = float(np.sum(g * top))
+    print(f"largest voxel: gradient {got:.6e}, twin right {right:.6e} left {left:.6e}")
+    assert abs(right - left) < 1e-4 * abs(left)  # smooth there: the central difference is the derivative
+    assert abs(got - 0.5 * (right + left)) <= TOL * scale
+
+    zero = (data == 0.0).astype(np.float64)
+    assert zero.sum() == 160
+    right, left = (twin(x + h * zero) - f0) / h, (f0 - twin(x - h * zero)) / h
+    got = float(np.sum(g * zero))
+    print(f"background: gradient {got:.6e}, twin right {right:.6e} left {left:.6e}")
+    assert abs(right - left) > 0.2 * abs(left)  # the kink
+    assert abs(got - left) <= 1e-4 * abs(left)
