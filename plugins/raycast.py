@@ -24,7 +24,7 @@ import numpy as np
 
 from rcq.errors import OptionError, RcqError
 from rcq.options import RaycastOptions, plugin_table
-from rcq.renderer import ALBEDO_KEYS, VolumeRenderer, refuse_spectral
+from rcq.renderer import ALBEDO_KEYS, PHONG_ARRAYS, TF_ARRAYS, VolumeRenderer, refuse_spectral
 from rcq.volume.grid import HeldArray
 
 _DOC = r"""
@@ -617,6 +617,13 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         if asked:
             # the volumetric tutorial optimises the albedo grid beside sigma_t (review123: said as any other key)
             albedo = [k for k in asked if ".albedo." in "." + k]
+            # what the options in force differentiate: the TF's arrays with a linear TF, the Phong coefficients
+            # with shading='phong' (review178: all were listed, and keeping them, as told, was refused next: "a
+            # gradient of ambient, diffuse, specular, shininess needs shading='phong'")
+            opts = self.renderer.options
+            phong = opts.shading == "phong"
+            now = sorted(n for n in DIFFERENTIABLE if (n not in PHONG_ARRAYS or phong)
+                         and (n not in TF_ARRAYS or getattr(opts.tf, "kind", None) == "linear"))
             raise OptionError(
                 f"gradients are enabled on {', '.join(map(repr, asked))}, which raycast does not differentiate "
                 "(it would leave their gradient 0, whether or not the image depends on them)"
@@ -625,10 +632,11 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                    "a constant albedo's value in physical mode)" if albedo else "")
                 + ": differentiable are the grid's sigma_t.data"
                 + (", the albedo's albedo.data (a gridvolume) or albedo.value.value (a constant)"
-                   if self.renderer.options.physical else "") + " and "
-                f"{', '.join('integrator.' + n for n in sorted(DIFFERENTIABLE))}; disable the others' gradients "
-                "(leave them out of the optimiser: params.keep([...]) before mi.ad.Adam(params=params), which "
-                "registers every float parameter; or dr.disable_grad(params[key]))")
+                   if self.renderer.options.physical else "")
+                + (f" and {', '.join('integrator.' + n for n in now)}" if now else "")
+                + (f" (integrator.{', integrator.'.join(PHONG_ARRAYS)} with shading='phong')" if not phong else "")
+                + "; disable the others' gradients (leave them out of the optimiser: params.keep([...]) before "
+                "mi.ad.Adam(params=params), which registers every float parameter; or dr.disable_grad(params[key]))")
 
     #: the march's Dr.Jit loop mode in forward mode: None, symbolic (one kernel, as the primal); "evaluated"
     #: (a kernel per step, what forward mode used before: memory grows with the steps; measured in

@@ -174,3 +174,54 @@ def test_blob_normalised_to_0_1_least_and_largest_voxels_gradient():
     print(f"background: gradient {got:.6e}, twin right {right:.6e} left {left:.6e}")
     assert abs(right - left) > 0.2 * abs(left)  # the kink
     assert abs(got - left) <= 1e-4 * abs(left)
+
+
+def _listed(message):
+    """The integrator keys the refusal names as differentiable (after "differentiable are", before any
+    parenthesis of what another setting would add)."""
+    import re
+
+    part = message.split("differentiable are", 1)[1].split(";", 1)[0].split("(", 1)[0]
+    return set(re.findall(r"integrator\.\w+", part))
+
+
+@pytest.mark.parametrize("tf", [{"tf": "linear", "tf_points": "0 0 0 0 0; 1 1 0.5 0.2 0.8"}, {}],
+                         ids=["linear_unshaded", "physical"])
+def test_adam_over_every_parameter_then_keep_what_the_refusal_lists(tf):
+    """The user registers every parameter, as Mitsuba's ``mi.ad.Adam(lr=..., params=params)`` does: the render's
+    gradient is refused, naming the keys raycast does not differentiate (the environment, the cube's vertices,
+    the constant albedo) and listing what it does. The user then keeps the listed keys (``params.keep``) and fits.
+    Before: the list named every Phong coefficient with ``shading='none'`` (and in physical mode the TF's
+    arrays), so keeping them, as told, was refused next: "a gradient of ambient, diffuse, specular, shininess
+    needs shading='phong'". Now it lists what the options in force differentiate (the Phong coefficients
+    said to need shading='phong'), and the kept keys fit: one Adam step, no refusal, a nonzero gradient."""
+    data = _blob()
+    integ = {"type": "raycast", **tf}
+    sc = mi.load_dict(grid_scene(data, integrator=integ, env=ENV.tolist()))
+    target = mi.render(sc, spp=1, seed=5)
+    params = mi.traverse(sc)
+    opt = mi.ad.Adam(lr=0.01, params=params)
+    params.update(opt)
+    with pytest.raises(RuntimeError) as info:
+        mi.render(sc, params, spp=1, seed=0)
+    message = str(info.value.__cause__)
+    print(message)
+    assert "which raycast does not differentiate" in message and "env.radiance.value" in message
+    listed = _listed(message)
+    want = {"integrator.tf_points_alpha", "integrator.tf_points_color"} if tf else set()
+    assert listed == want
+    assert "with shading='phong'" in message
+
+    sc = mi.load_dict(grid_scene(data, integrator=integ, env=ENV.tolist()))
+    params = mi.traverse(sc)
+    params.keep([KEY, *sorted(listed)])
+    opt = mi.ad.Adam(lr=0.01, params=params)
+    params.update(opt)
+    img = mi.render(sc, params, spp=1, seed=0)
+    dr.backward(dr.mean(dr.square(img - 0.9 * target), axis=None))
+    assert np.abs(np.array(dr.grad(opt[KEY]))).max() > 0
+    opt.step()
+    for k in listed:  # the TF's range, as README's loop clips
+        opt[k] = dr.clip(opt[k], 0.0, 1.0)
+    opt[KEY] = dr.maximum(opt[KEY], 0.0)
+    params.update(opt)
