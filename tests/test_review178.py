@@ -225,3 +225,59 @@ def test_adam_over_every_parameter_then_keep_what_the_refusal_lists(tf):
         opt[k] = dr.clip(opt[k], 0.0, 1.0)
     opt[KEY] = dr.maximum(opt[KEY], 0.0)
     params.update(opt)
+
+
+def _background_blob(N=12):
+    """A 12^3 cone-shaped blob on a background of exact zeros (732 voxels whose neighbours are zeros too)."""
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, N)] * 3, indexing="ij")
+    return np.clip(1.0 - np.sqrt((x - 0.2) ** 2 + y ** 2 + z ** 2), 0, None).astype(np.float32)
+
+
+def _pre_phong_scene(data):
+    d = grid_scene(data, integrator={"type": "raycast", "tf": "linear", "order": "pre", "shading": "phong",
+                                     "tf_points": "0 0 0 0 0; 0.2 0.9 0.3 0.1 0.05; 0.6 0.2 0.8 0.3 0.4; "
+                                                  "1 1 1 1 0.9"},
+                   env=ENV.tolist(), res=(24, 24))
+    d["sun"] = {"type": "directional", "direction": [0.3, -1, -0.4], "irradiance": 3.0}
+    return mi.load_dict(d)
+
+
+def test_pre_classified_phong_normals_of_a_flat_background():
+    """``order='pre'`` with Phong shades every voxel by its normal, the central differences at its centre. They
+    were read by trilinear lookups at the float32 centres plus and minus a voxel, which miss the cell's node by an
+    ulp for N not a power of two and mix in the next voxel's difference with a weight of about 1e-7: on a blob
+    whose background is exactly 0, 116 of its 732 flat voxels had a gradient of up to 1e-7 instead of 0, so a
+    normal of rounding's direction. The classified grid (``classify_voxels``) against its float64 twin
+    (``classify_voxels_ref``, whose lookups are float64): the colour of the voxels of value 0 was off by up to
+    0.582 (a highlight of a random normal; the others' 2.7e-6), now 1.4e-6. The user's data gradient
+    (``dr.backward`` of sum W . img at 24^2): its largest entry was 2.4e9, on a background voxel (the derivative
+    1/|g| of those normals; they have opacity 0, but pre-classified trilinear interpolation takes their colour),
+    the blob's largest 10.6: now 0.78 on the background, the blob's 10.6 as before (the image moved by at most
+    3.0e-4 of its 1.45)."""
+    from rcq.volume.classify import classify_voxels, classify_voxels_ref
+    from rcq.volume.grid import find_grid
+
+    data = _background_blob()
+    sc = _pre_phong_scene(data)
+    mi.render(sc, spp=1)
+    R = sc.integrator().renderer
+    grid = find_grid(sc)
+    lights, view = R._lights_and_view(sc)
+    got = np.array(classify_voxels(grid, R.options, lights, view), np.float64)
+    ref = classify_voxels_ref(grid, R.options, lights, view)
+    zero = data == 0
+    print("kernel - twin: zero-valued voxels", np.abs(got - ref)[zero].max(), "others", np.abs(got - ref)[~zero].max())
+    assert zero.sum() > 700 and ref[..., :3].max() > 1.0
+    assert np.abs(got - ref).max() < 1e-5
+
+    params = mi.traverse(sc)
+    key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(sc, params, spp=2, seed=3)
+    W = mi.TensorXf(np.random.default_rng(1).uniform(-1, 1, (24, 24, 3)).astype(np.float32))
+    dr.backward(dr.sum(W * img, axis=None))
+    g = np.array(dr.grad(params[key]))[..., 0]
+    print("largest |gradient|: background", np.abs(g[zero]).max(), "blob", np.abs(g[~zero]).max())
+    assert np.abs(g[~zero]).max() > 1.0
+    assert np.abs(g).max() < 10 * np.abs(g[~zero]).max()

@@ -26,7 +26,7 @@ import numpy as np
 from rcq.errors import OptionError
 from rcq.optics.shade import blinn_phong, blinn_phong_ref, gradient_norm, view_vector
 from rcq.options import RaycastOptions
-from rcq.volume.gradient import gradient, gradient_ref
+from rcq.volume.gradient import gradient, gradient_ref, world_gradient
 from rcq.volume.grid import Grid, check_pre_memory
 from rcq.volume.lookup import PAD, ChannelLookup
 
@@ -225,8 +225,39 @@ def voxel_values(grid: Grid, opts: RaycastOptions, pad: int = 0):
     u, x = _voxel_points(grid, pad)
     # the voxels' own values (a lookup at the float32 centres can mix in a neighbour: DataLookup.voxels)
     v = grid.lookup.voxels(pad)
-    g = gradient(grid.lookup, u, grid.resolution, _matrix3(grid)) if opts.needs_gradient else None
+    g = None
+    if opts.needs_gradient:
+        if grid.filter == "trilinear" and grid.wrap == "clamp":
+            g = world_gradient(_centre_differences(v, grid.resolution, pad), _matrix3(grid))
+        else:
+            g = gradient(grid.lookup, u, grid.resolution, _matrix3(grid))
     return v, g, x
+
+
+def _centre_differences(v, res, pad: int):
+    r"""``[dv/du_x, dv/du_y, dv/du_z]`` at every voxel centre (of the grid padded by ``pad``, flat (Z, Y, X)
+    order as ``v``, :meth:`DataLookup.voxels`): the trilinear lookup's central differences
+    :math:`(v_{i+1} - v_{i-1})\,N/2` at the exact centre, the neighbours clamped into the grid (clamped
+    borders), a padding voxel taking its border voxel's. The lookup at the float32 centres :math:`(i + 1/2)/N
+    \pm 1/N` can miss the cell's node by an ulp and mix in the next voxel's difference with a weight of about
+    1e-7 (review178): where the data are flat (a background of zeros) the normal was that rounding's direction,
+    and its derivative 1/|g| up to 6.4e8 (a 12^3 blob, ``order='pre'``, Phong: 116 of its 732 flat voxels had a
+    gradient of up to 1e-7, not 0)."""
+    X, Y, Z = res
+    PX, PY, PZ = X + 2 * pad, Y + 2 * pad, Z + 2 * pad
+    idx = dr.arange(mi.UInt32, PX * PY * PZ)
+    coords = [idx % PX, (idx // PX) % PY, idx // (PX * PY)]
+    # the voxel whose centre each padded voxel is (its coordinate clipped into the grid), in padded coordinates
+    own = [dr.minimum(dr.maximum(c, pad), pad + n - 1) for c, n in zip(coords, res, strict=True)]
+    strides = (1, PX, PX * PY)
+    base = own[0] + own[1] * PX + own[2] * (PX * PY)
+    du = []
+    for axis, n in enumerate(res):
+        c = own[axis]
+        plus = dr.select(c < pad + n - 1, base + strides[axis], base)
+        minus = dr.select(c > pad, base - strides[axis], base)
+        du.append((dr.gather(mi.Float, v, plus) - dr.gather(mi.Float, v, minus)) * (0.5 * n))
+    return du
 
 
 def classified_lookup(grid: Grid, opts: RaycastOptions, lights, view) -> ChannelLookup:

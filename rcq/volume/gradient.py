@@ -37,9 +37,14 @@ def gradient(tex, p, resolution, A, with_value: bool = False):
             du.append((tex.eval(p + e)[0] - tex.eval(p - e)[0]) * (0.5 * resolution[k]))
         if with_value:
             v = tex.eval(p)[0]
-    # grad_x = A^T grad_u
-    g = mi.Vector3f(*(sum(A[k][j] * du[k] for k in range(3)) for j in range(3)))
+    g = world_gradient(du, A)
     return (v, g) if with_value else g
+
+
+def world_gradient(du, A):
+    """The world gradient :math:`A^T \nabla_u` of the unit-cube differences ``du`` (``A`` as in
+    :func:`gradient`)."""
+    return mi.Vector3f(*(sum(A[k][j] * du[k] for k in range(3)) for j in range(3)))
 
 
 def gradient_ref(data, u, A, wrap: str = "clamp", filter: str = "trilinear"):
