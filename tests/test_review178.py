@@ -110,7 +110,9 @@ def _blob(N=6):
     return data
 
 
-def test_blob_normalised_to_0_1_least_and_largest_voxels_gradient():
+@pytest.mark.parametrize("extra, tol, smooth", [({}, TOL, 1e-4), ({"error_target": 0.02}, 4e-4, 1e-3)],
+                         ids=["uniform", "error_target"])
+def test_blob_normalised_to_0_1_least_and_largest_voxels_gradient(extra, tol, smooth):
     """The user's scene: a 6^3 blob normalised to [0, 1] (160 background voxels at exactly 0, one voxel at 1), a
     TF from 0 (opacity 0) to 1 (opacity 0.8), ``order="preintegrated"``, a 64-entry table; the gradient of
     sum dL . L over 256 random rays (the replay's ``renderer.backward``, which ``dr.backward`` of
@@ -124,11 +126,17 @@ def test_blob_normalised_to_0_1_least_and_largest_voxels_gradient():
       opacity rising from 0 at it: the twin's left difference -89.452 (the clamped side, below the TF's first
       point), its right -160.59. README: "a point of opacity 0 at the data's least value takes the clamped side's
       derivative". Before: -81.409, neither; now -89.453 (7e-6 relative of the left).
+
+    With ``error_target=0.02`` (a table per level, each with its range derivatives): the largest voxel 2.5583
+    before against the twin's 2.5989 (2.4e-3 of the largest entry), now 2.5966 (1.6e-4; the twin's one-sided
+    differences are 4.8e-4 apart there, relative, so the tolerance is 4e-4); the background -72.381 before,
+    now -74.710 (the twin's left -74.716).
     """
     data = _blob()
     TF = "0 0.1 0.2 0.9 0.0; 0.5 0.9 0.4 0.1 0.6; 1 0.95 0.9 0.2 0.8"
     sc = mi.load_dict(grid_scene(data, integrator={"type": "raycast", "tf": "linear", "tf_points": TF,
-                                                   "order": "preintegrated", "preintegration_table": 64},
+                                                   "order": "preintegrated", "preintegration_table": 64,
+                                                   **extra},
                                  env=ENV.tolist()))
     rng = np.random.default_rng(11)
     n = 256
@@ -164,8 +172,8 @@ def test_blob_normalised_to_0_1_least_and_largest_voxels_gradient():
     right, left = (twin(x + h * top) - f0) / h, (f0 - twin(x - h * top)) / h
     got = float(np.sum(g * top))
     print(f"largest voxel: gradient {got:.6e}, twin right {right:.6e} left {left:.6e}")
-    assert abs(right - left) < 1e-4 * abs(left)  # smooth there: the central difference is the derivative
-    assert abs(got - 0.5 * (right + left)) <= TOL * scale
+    assert abs(right - left) < smooth * abs(left)  # smooth there: the central difference is the derivative
+    assert abs(got - 0.5 * (right + left)) <= tol * scale
 
     zero = (data == 0.0).astype(np.float64)
     assert zero.sum() == 160
