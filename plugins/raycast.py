@@ -634,7 +634,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 + (", the albedo's albedo.data (a gridvolume) or albedo.value.value (a constant)"
                    if self.renderer.options.physical else "")
                 + (f" and {', '.join('integrator.' + n for n in now)}" if now else "")
-                + (f" (integrator.{', integrator.'.join(PHONG_ARRAYS)} with shading='phong')" if not phong else "")
+                + (f" (integrator.{', integrator.'.join(PHONG_ARRAYS)} with shading='phong')"
+                   if not phong and not opts.physical else "")  # (physical mode takes no shading)
                 + "; disable the others' gradients (leave them out of the optimiser: params.keep([...]) before "
                 "mi.ad.Adam(params=params), which registers every float parameter; or dr.disable_grad(params[key]))")
 

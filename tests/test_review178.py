@@ -202,7 +202,8 @@ def test_adam_over_every_parameter_then_keep_what_the_refusal_lists(tf):
     Before: the list named every Phong coefficient with ``shading='none'`` (and in physical mode the TF's
     arrays), so keeping them, as told, was refused next: "a gradient of ambient, diffuse, specular, shininess
     needs shading='phong'". Now it lists what the options in force differentiate (the Phong coefficients
-    said to need shading='phong'), and the kept keys fit: one Adam step, no refusal, a nonzero gradient."""
+    said to need shading='phong' where a TF can be shaded), and the kept keys fit: one Adam step, no refusal, a
+    nonzero gradient."""
     data = _blob()
     integ = {"type": "raycast", **tf}
     sc = mi.load_dict(grid_scene(data, integrator=integ, env=ENV.tolist()))
@@ -218,7 +219,7 @@ def test_adam_over_every_parameter_then_keep_what_the_refusal_lists(tf):
     listed = _listed(message)
     want = {"integrator.tf_points_alpha", "integrator.tf_points_color"} if tf else set()
     assert listed == want
-    assert "with shading='phong'" in message
+    assert ("with shading='phong'" in message) == bool(tf)  # (physical mode takes no shading: no such hint)
 
     sc = mi.load_dict(grid_scene(data, integrator=integ, env=ENV.tolist()))
     params = mi.traverse(sc)
