@@ -24,6 +24,21 @@ largest voxel's gradient was 2.4729 against the float64 twin's 2.48035 (3.2e-4 o
 tests/test_gradients.py's 2e-4), now 2.48037 (1e-6); the background's (its 160 voxels moved together) was
 -81.41, matching neither side of its kink (the twin: -89.45 from below, -160.6 from above: the TF's opacity
 rises from 0 at the data's least value), now -89.453, the clamped side's as README says.
+
+**Also:** ``mi.ad.Adam(params=params)`` over every parameter is refused naming what raycast does not
+differentiate; the list of what it does now follows the options in force (it named the Phong coefficients with
+``shading='none'``, whose keeping was refused next). ``order='pre'`` with Phong: the voxels' central differences
+are the voxels' own, not lookups at the float32 centres (a flat background's normals had rounding's direction:
+classified colours 0.58 off the float64 twin, a background voxel's data gradient 2.4e9).
+
+Checked and found right (no test here): the loss falls in each float mode (post, pre trilinear and Goss,
+preintegrated, physical with and without single scattering, Phong on and off) over 25 Adam steps; forward mode
+(``dr.forward_to``, ``dr.forward_from``) equals the reverse gradient's dot product for the data, the TF's arrays
+and the Phong coefficients, alone and together; a change of samples_per_voxel, termination, jitter or the TF's
+point positions between steps gives a fresh scene's gradient; a grid upsampled mid-fit (``dr.upsample``, 12^3 to
+24^3) and back gives a fresh scene's image and gradient; fixed point, back-to-front, float16 data and stored
+pre-classified grids refuse naming the option; a loss on the opacity AOV or a crop, and spp=4 with seeds, agree
+with central differences away from the TF's kinks and the least value's ties.
 """
 
 from __future__ import annotations
