@@ -992,6 +992,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # not within raycast's own render (an outer integrator's): a shaped medium's pieces walked first, read back
         # with their count, then marched (VolumeRenderer.walk_first)
         self.renderer._walk_first = not getattr(self._rendering, "depth", 0)
+        if self.renderer._walk_first:
+            _refuse_naive_ad(self, scene)
         try:
             L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True,
                                                   final=final, state=self._keeping)
@@ -1013,6 +1015,28 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         opts = self.renderer.options
         lines = [f"  {k} = {_shown(opts.values[k])}" for k in sorted(opts._given)]
         return "RaycastIntegrator[\n" + ",\n".join(lines) + "\n]" if lines else "RaycastIntegrator[]"
+
+
+def _refuse_naive_ad(integrator, scene) -> None:
+    """OptionError where ``sample`` runs outside raycast's own render with gradients recorded (not suspended) on
+    what the image depends on: Mitsuba's default ``render_backward``/``render_forward`` of an outer C++ integrator
+    (``aov``, ``moment``) renders it again with AD on and differentiates raycast's primal march as Dr.Jit records
+    it, which is not the march's derivative (review178: a loss on an ``aov`` integrator's RGB around raycast, its
+    grid data's gradient along a direction -11.898 in reverse and forward mode, against raycast's own -13.374 and a
+    central difference's -13.374). Within ``mi.render``'s primal pass gradients are suspended: nothing refused."""
+    R = integrator.renderer
+    try:
+        inputs = R.gradient_inputs(scene)  # (taken under resume_grad: what has gradients enabled at all)
+    except Exception:  # (no medium, several media asked...: the render says so itself)
+        return
+    attached = [k for k, v in inputs.items() if dr.grad_enabled(v)]  # here: recorded now, not suspended
+    if attached:
+        raise OptionError(
+            "raycast's sample() is being differentiated by Dr.Jit's AD through an outer integrator's render (Mitsuba's "
+            "'aov' or 'moment' around raycast: their render_backward/render_forward record the primal march), with "
+            f"gradients on {', '.join(map(repr, attached))}: that is not the march's derivative (0.89 of it, "
+            "measured); differentiate raycast itself: make it the scene's integrator (opacity_aov=true adds the "
+            "opacity channel), or disable those gradients for the outer integrator's render")
 
 
 #: the render ops whose image keeps a final state (review71), with its bytes: their sum is held under

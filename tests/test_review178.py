@@ -29,7 +29,8 @@ rises from 0 at the data's least value), now -89.453, the clamped side's as READ
 differentiate; the list of what it does now follows the options in force (it named the Phong coefficients with
 ``shading='none'``, whose keeping was refused next). ``order='pre'`` with Phong: the voxels' central differences
 are the voxels' own, not lookups at the float32 centres (a flat background's normals had rounding's direction:
-classified colours 0.58 off the float64 twin, a background voxel's data gradient 2.4e9).
+classified colours 0.58 off the float64 twin, a background voxel's data gradient 2.4e9). Gradients through
+Mitsuba's ``aov`` (or ``moment``) integrator around raycast are refused (they were 0.89 of the derivative).
 
 Checked and found right (no test here): the loss falls in each float mode (post, pre trilinear and Goss,
 preintegrated, physical with and without single scattering, Phong on and off) over 25 Adam steps; forward mode
@@ -305,3 +306,53 @@ def test_pre_classified_phong_normals_of_a_flat_background():
     print("largest |gradient|: background", np.abs(g[zero]).max(), "blob", np.abs(g[~zero]).max())
     assert np.abs(g[~zero]).max() > 1.0
     assert np.abs(g).max() < 10 * np.abs(g[~zero]).max()
+
+
+def test_gradients_through_an_aov_integrator_around_raycast_are_refused():
+    """The user wraps raycast in Mitsuba's ``aov`` integrator (a depth channel beside the RGB), enables the grid
+    data's gradient, renders (the primal pass: fine, gradients suspended) and calls ``dr.backward`` of a loss on the
+    RGB (or ``dr.forward_to`` of the image). Mitsuba's C++ integrator has no derivative of its own: its default
+    ``render_backward`` renders again with AD on and Dr.Jit differentiates raycast's primal march as it records
+    it. Before: no error, and the derivative along a direction was -11.898 (reverse and forward alike) against
+    raycast's own -13.374 and the image's central difference -13.374 (h = 1e-3 and 1e-2; a linear TF, data in
+    [0.1, 0.9]). Now both are refused, an OptionError saying why and what to do (raycast as the scene's
+    integrator, ``opacity_aov`` for the opacity); raycast itself still differentiates, and the aov image with
+    gradients enabled still renders."""
+    data = np.random.default_rng(0).uniform(0.1, 0.9, (6, 6, 6)).astype(np.float32)
+    rc = {"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 1 1 1 1 0.5"}
+
+    def ready(integ):
+        sc = mi.load_dict(grid_scene(data, integrator=integ, env=[0.5, 0.5, 0.5]))
+        params = mi.traverse(sc)
+        dr.enable_grad(params[KEY])
+        params.update()
+        return sc, params
+
+    sc, params = ready({"type": "aov", "aovs": "dd.y:depth", "integrator": rc})
+    img = mi.render(sc, params, spp=1, seed=0)
+    assert img.shape == (8, 8, 4) and float(np.array(img)[..., :3].max()) > 0.1
+    with pytest.raises(Exception) as info:
+        dr.backward(dr.sum(img[..., :3], axis=None))
+    chain, e = [], info.value
+    while e is not None:
+        chain.append(f"{type(e).__name__}: {e}")
+        e = e.__cause__ or e.__context__
+    text = "\n".join(chain)
+    print(text[-600:])
+    assert "OptionError" in text and "outer integrator" in text and "make it the scene's integrator" in text
+
+    sc, params = ready({"type": "aov", "aovs": "dd.y:depth", "integrator": rc})
+    img = mi.render(sc, params, spp=1, seed=0)
+    dr.set_grad(params[KEY], 1.0)
+    with pytest.raises(Exception) as info:
+        dr.forward_to(img)
+    e, seen = info.value, []
+    while e is not None:
+        seen.append(type(e).__name__ + str(e))
+        e = e.__cause__ or e.__context__
+    assert any("OptionError" in t and "outer integrator" in t for t in seen)
+
+    sc, params = ready(rc)
+    img = mi.render(sc, params, spp=1, seed=0)
+    dr.backward(dr.sum(img, axis=None))
+    assert np.abs(np.array(dr.grad(params[KEY]))).max() > 0.1
