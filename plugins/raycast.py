@@ -1024,6 +1024,10 @@ def _refuse_naive_ad(integrator, scene) -> None:
     it, which is not the march's derivative (review178: a loss on an ``aov`` integrator's RGB around raycast, its
     grid data's gradient along a direction -11.898 in reverse and forward mode, against raycast's own -13.374 and a
     central difference's -13.374). Within ``mi.render``'s primal pass gradients are suspended: nothing refused."""
+    probe = mi.Float(0.0)
+    dr.enable_grad(probe)
+    if not dr.grad_enabled(probe):  # gradients suspended (mi.render's primal pass): nothing recorded
+        return
     R = integrator.renderer
     try:
         inputs = R.gradient_inputs(scene)  # (taken under resume_grad: what has gradients enabled at all)
