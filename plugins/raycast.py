@@ -1036,11 +1036,12 @@ def _refuse_naive_ad(integrator, scene) -> None:
     attached = [k for k, v in inputs.items() if dr.grad_enabled(v)]  # here: recorded now, not suspended
     if attached:
         raise OptionError(
-            "raycast's sample() is being differentiated by Dr.Jit's AD through an outer integrator's render (Mitsuba's "
-            "'aov' or 'moment' around raycast: their render_backward/render_forward record the primal march), with "
-            f"gradients on {', '.join(map(repr, attached))}: that is not the march's derivative (0.89 of it, "
-            "measured); differentiate raycast itself: make it the scene's integrator (opacity_aov=true adds the "
-            "opacity channel), or disable those gradients for the outer integrator's render")
+            "raycast's sample() is recorded by Dr.Jit's AD in an outer integrator's render (Mitsuba's 'aov' or "
+            "'moment' around raycast: their render_backward/render_forward render so, as does a direct "
+            f"integrator.render() with gradients on), with gradients on {', '.join(map(repr, attached))}: that "
+            "record's derivative is not the march's (0.89 of it, measured); to differentiate, make raycast the "
+            "scene's integrator (opacity_aov=true adds the opacity channel); to render, call mi.render(scene), "
+            "which suspends gradients, or disable them")
 
 
 #: the render ops whose image keeps a final state (review71), with its bytes: their sum is held under

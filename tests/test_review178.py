@@ -339,7 +339,7 @@ def test_gradients_through_an_aov_integrator_around_raycast_are_refused():
         e = e.__cause__ or e.__context__
     text = "\n".join(chain)
     print(text[-600:])
-    assert "OptionError" in text and "outer integrator" in text and "make it the scene's integrator" in text
+    assert "OptionError" in text and "outer integrator" in text and "make raycast the scene's integrator" in text
 
     sc, params = ready({"type": "aov", "aovs": "dd.y:depth", "integrator": rc})
     img = mi.render(sc, params, spp=1, seed=0)
