@@ -993,7 +993,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # with their count, then marched (VolumeRenderer.walk_first)
         self.renderer._walk_first = not getattr(self._rendering, "depth", 0)
         if self.renderer._walk_first:
-            _refuse_naive_ad(self, scene)
+            _refuse_naive_ad(self, scene, sys._getframe(1))
         try:
             L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True,
                                                   final=final, state=self._keeping)
@@ -1017,13 +1017,24 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         return "RaycastIntegrator[\n" + ",\n".join(lines) + "\n]" if lines else "RaycastIntegrator[]"
 
 
-def _refuse_naive_ad(integrator, scene) -> None:
-    """OptionError where ``sample`` runs outside raycast's own render with gradients recorded (not suspended) on
-    what the image depends on: Mitsuba's default ``render_backward``/``render_forward`` of an outer C++ integrator
-    (``aov``, ``moment``) renders it again with AD on and differentiates raycast's primal march as Dr.Jit records
-    it, which is not the march's derivative (review178: a loss on an ``aov`` integrator's RGB around raycast, its
-    grid data's gradient along a direction -11.898 in reverse and forward mode, against raycast's own -13.374 and a
-    central difference's -13.374). Within ``mi.render``'s primal pass gradients are suspended: nothing refused."""
+def _refuse_naive_ad(integrator, scene, frame) -> None:
+    """OptionError where ``sample`` runs within ``mi.render``'s derivative (its render op's ``backward`` or
+    ``forward`` among the callers, ``frame`` the first) outside raycast's own render, with gradients recorded (not
+    suspended) on what the image depends on: Mitsuba's default ``render_backward``/``render_forward`` of an outer
+    C++ integrator (``aov``, ``moment``) renders it again with AD on and differentiates raycast's primal march as
+    Dr.Jit records it, which is not the march's derivative (review178: a loss on an ``aov`` integrator's RGB around
+    raycast, its grid data's gradient along a direction -11.898 in reverse and forward mode, against raycast's own
+    -13.374 and a central difference's -13.374). ``mi.render``'s primal pass suspends gradients, and a ``sample``
+    of one's own rays (Mitsuba's SamplingIntegrator API, gradients still enabled after a step) is no derivative of
+    mi.render's: neither is refused."""
+    for _ in range(12):
+        if frame is None:
+            return
+        if _render_op(frame, "backward") is not None or _render_op(frame, "forward") is not None:
+            break
+        frame = frame.f_back
+    else:
+        return
     probe = mi.Float(0.0)
     dr.enable_grad(probe)
     if not dr.grad_enabled(probe):  # gradients suspended (mi.render's primal pass): nothing recorded
@@ -1036,12 +1047,11 @@ def _refuse_naive_ad(integrator, scene) -> None:
     attached = [k for k, v in inputs.items() if dr.grad_enabled(v)]  # here: recorded now, not suspended
     if attached:
         raise OptionError(
-            "raycast's sample() is recorded by Dr.Jit's AD in an outer integrator's render (Mitsuba's 'aov' or "
-            "'moment' around raycast: their render_backward/render_forward render so, as does a direct "
-            f"integrator.render() with gradients on), with gradients on {', '.join(map(repr, attached))}: that "
-            "record's derivative is not the march's (0.89 of it, measured); to differentiate, make raycast the "
-            "scene's integrator (opacity_aov=true adds the opacity channel); to render, call mi.render(scene), "
-            "which suspends gradients, or disable them")
+            "raycast's sample() is differentiated by Dr.Jit's AD through an outer integrator's render (Mitsuba's "
+            "'aov' or 'moment' around raycast: their render_backward/render_forward record the primal march), "
+            f"with gradients on {', '.join(map(repr, attached))}: that record's derivative is not the march's "
+            "(0.89 of it, measured); to differentiate, make raycast the scene's integrator (opacity_aov=true adds "
+            "the opacity channel)")
 
 
 #: the render ops whose image keeps a final state (review71), with its bytes: their sum is held under
