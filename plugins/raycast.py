@@ -24,7 +24,7 @@ import numpy as np
 
 from rcq.errors import OptionError, RcqError
 from rcq.options import RaycastOptions, plugin_table
-from rcq.renderer import ALBEDO_KEYS, VolumeRenderer, refuse_spectral
+from rcq.renderer import ALBEDO_KEYS, PHONG_ARRAYS, TF_ARRAYS, VolumeRenderer, refuse_spectral
 from rcq.volume.grid import HeldArray
 
 _DOC = r"""
@@ -617,6 +617,13 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         if asked:
             # the volumetric tutorial optimises the albedo grid beside sigma_t (review123: said as any other key)
             albedo = [k for k in asked if ".albedo." in "." + k]
+            # what the options in force differentiate: the TF's arrays with a linear TF, the Phong coefficients
+            # with shading='phong' (review178: all were listed, and keeping them, as told, was refused next: "a
+            # gradient of ambient, diffuse, specular, shininess needs shading='phong'")
+            opts = self.renderer.options
+            phong = opts.shading == "phong"
+            now = sorted(n for n in DIFFERENTIABLE if (n not in PHONG_ARRAYS or phong)
+                         and (n not in TF_ARRAYS or getattr(opts.tf, "kind", None) == "linear"))
             raise OptionError(
                 f"gradients are enabled on {', '.join(map(repr, asked))}, which raycast does not differentiate "
                 "(it would leave their gradient 0, whether or not the image depends on them)"
@@ -625,10 +632,12 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                    "a constant albedo's value in physical mode)" if albedo else "")
                 + ": differentiable are the grid's sigma_t.data"
                 + (", the albedo's albedo.data (a gridvolume) or albedo.value.value (a constant)"
-                   if self.renderer.options.physical else "") + " and "
-                f"{', '.join('integrator.' + n for n in sorted(DIFFERENTIABLE))}; disable the others' gradients "
-                "(leave them out of the optimiser: params.keep([...]) before mi.ad.Adam(params=params), which "
-                "registers every float parameter; or dr.disable_grad(params[key]))")
+                   if self.renderer.options.physical else "")
+                + (f" and {', '.join('integrator.' + n for n in now)}" if now else "")
+                + (f" (integrator.{', integrator.'.join(PHONG_ARRAYS)} with shading='phong')"
+                   if not phong and not opts.physical else "")  # (physical mode takes no shading)
+                + "; disable the others' gradients (leave them out of the optimiser: params.keep([...]) before "
+                "mi.ad.Adam(params=params), which registers every float parameter; or dr.disable_grad(params[key]))")
 
     #: the march's Dr.Jit loop mode in forward mode: None, symbolic (one kernel, as the primal); "evaluated"
     #: (a kernel per step, what forward mode used before: memory grows with the steps; measured in
@@ -985,6 +994,8 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         # not within raycast's own render (an outer integrator's): a shaped medium's pieces walked first, read back
         # with their count, then marched (VolumeRenderer.walk_first)
         self.renderer._walk_first = not getattr(self._rendering, "depth", 0)
+        if self.renderer._walk_first:
+            _refuse_naive_ad(self, scene, sys._getframe(1))
         try:
             L, aovs, valid = self.renderer.sample(scene, ray, active, sampler, camera_medium=medium, alpha=True,
                                                   final=final, state=self._keeping)
@@ -1006,6 +1017,43 @@ class RaycastIntegrator(mi.SamplingIntegrator):
         opts = self.renderer.options
         lines = [f"  {k} = {_shown(opts.values[k])}" for k in sorted(opts._given)]
         return "RaycastIntegrator[\n" + ",\n".join(lines) + "\n]" if lines else "RaycastIntegrator[]"
+
+
+def _refuse_naive_ad(integrator, scene, frame) -> None:
+    """OptionError where ``sample`` runs within ``mi.render``'s derivative (its render op's ``backward`` or
+    ``forward`` among the callers, ``frame`` the first) outside raycast's own render, with gradients recorded (not
+    suspended) on what the image depends on: Mitsuba's default ``render_backward``/``render_forward`` of an outer
+    C++ integrator (``aov``, ``moment``) renders it again with AD on and differentiates raycast's primal march as
+    Dr.Jit records it, which is not the march's derivative (review178: a loss on an ``aov`` integrator's RGB around
+    raycast, its grid data's gradient along a direction -11.898 in reverse and forward mode, against raycast's own
+    -13.374 and a central difference's -13.374). ``mi.render``'s primal pass suspends gradients, and a ``sample``
+    of one's own rays (Mitsuba's SamplingIntegrator API, gradients still enabled after a step) is no derivative of
+    mi.render's: neither is refused."""
+    for _ in range(12):
+        if frame is None:
+            return
+        if _render_op(frame, "backward") is not None or _render_op(frame, "forward") is not None:
+            break
+        frame = frame.f_back
+    else:
+        return
+    probe = mi.Float(0.0)
+    dr.enable_grad(probe)
+    if not dr.grad_enabled(probe):  # gradients suspended (mi.render's primal pass): nothing recorded
+        return
+    R = integrator.renderer
+    try:
+        inputs = R.gradient_inputs(scene)  # (taken under resume_grad: what has gradients enabled at all)
+    except Exception:  # (no medium, several media asked...: the render says so itself)
+        return
+    attached = [k for k, v in inputs.items() if dr.grad_enabled(v)]  # here: recorded now, not suspended
+    if attached:
+        raise OptionError(
+            "raycast's sample() is differentiated by Dr.Jit's AD through an outer integrator's render (Mitsuba's "
+            "'aov' or 'moment' around raycast: their render_backward/render_forward record the primal march), "
+            f"with gradients on {', '.join(map(repr, attached))}: that record's derivative is not the march's "
+            "(0.89 of it, measured); to differentiate, make raycast the scene's integrator (opacity_aov=true adds "
+            "the opacity channel)")
 
 
 #: the render ops whose image keeps a final state (review71), with its bytes: their sum is held under
