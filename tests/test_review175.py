@@ -187,9 +187,11 @@ def test_the_plain_build_skips_them_too_with_the_same_bits(rng, monkeypatch, K, 
     breaks behind each entry's start without a piece of width 0 now, as the adjoint's walk: the table and the
     depths the same bits as the build with skip=False (before: every entry's loop started at the TF's first break;
     measured 2.0 times faster at 64 points, 1.5 at 7, BENCHMARKS.md review175). The default skips where wrt is None
-    alone (a differentiated build keeps review117's tangents at a break on the entry's start)."""
+    alone (a differentiated build keeps review117's tangents at a break on the entry's start). (review183: with
+    SHARED_BUILD False, the reference build; the default shares whole intervals, tests/test_review183.py.)"""
     from rcq.volume import preintegrate
 
+    monkeypatch.setattr(preintegrate, "SHARED_BUILD", False)
     tf = _tf(rng, K, hard, x)
     a = preintegrate._build_table_linear(tf, 0.0, 1.0, n, length, 64, skip=False)
     calls = []

@@ -39,7 +39,12 @@ twin (:func:`~rcq.march.march_ref.preintegral_ref`), up to 0.43 in colour for
 a red-to-green ramp 1e-6 wide at an opacity unit of 1e-6 (now 0.013), 0.03
 for it at f = 0.5 (now 2e-5), 0.016 for a window (now 2e-6) and 1e-4 to 3e-4
 for smooth TFs (now 2e-5; ``tests/test_review66.py``). The table is rebuilt
-only when the TF, the step or the resolution changes.
+only when the TF, the step or the resolution changes. review183: the entries of
+one diagonal (s_b - s_f fixed) cross each TF interval they span whole by the same
+pieces, so those are computed once per (diagonal, interval)
+(:func:`_build_table_shared`; 5.3 times faster at 64 points, table 1024; within
+1e-5 of :func:`_build_table_linear`, ``SHARED_BUILD = False``, and as near the
+float64 twin, ``tests/test_review183.py``).
 
 Segments shorter than the step (the last one, and the first with jitter)
 are not in the table: they take the entry of their own end values (a whole
@@ -83,6 +88,8 @@ def build_tables(tf, lo: float, hi: float, n: int, length_over_h: float, substep
     from rcq.optics.transfer import LinearTF, WindowTF
 
     if type(tf) is LinearTF:
+        if wrt is None and SHARED_BUILD and n > 1:
+            return _build_table_shared(tf, lo, hi, n, length_over_h, substeps)
         return _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt)
     if type(tf) is WindowTF:
         return _build_table_pieces(tf, lo, hi, n, length_over_h, substeps, wrt)
@@ -778,6 +785,177 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     # by_lane (tf_tangents, tf_adjoint): lane k's (C, alpha), lane k entry idx[k]
     out = (C, one_minus_exp(tau)) if dr.hint(by_lane, mode="scalar") else _tensor(idx, n, C, one_minus_exp(tau))
     return out, tau
+
+
+#: review183: :func:`build_tables`' plain build of a linear TF shares the pieces that span a whole TF interval
+#: (:func:`_build_table_shared`); False: :func:`_build_table_linear` for every entry (the reference, its own bits)
+SHARED_BUILD = True
+
+
+@dr.syntax
+def _interval_composites(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
+    r"""``(C, E, tau)`` (``mi.Color3f``, ``mi.Float``, ``mi.Float``; (2n - 1) (K + 1) lanes, lane
+    ``(m + n - 1)(K + 1) + q``): the colour, transmittance and optical depth of TF interval q (between breaks q - 1
+    and q) crossed whole by an entry of the table's diagonal m = j - i (value step :math:`d = m\,(hi - lo)/(n -
+    1)`; m > 0 rising, m < 0 falling), taken as :func:`_build_table_linear` takes it: the same sub-pieces (from
+    the break on, :data:`PIECE_DEPTH` wide in u, the last one to the next break), the same piece arithmetic
+    (:func:`_piece_terms_linear`), their colours composited front to back from T = 1. Every entry of the diagonal
+    that crosses the interval whole crosses it over the same values with the same d, so the same pieces. The
+    interval's span in u, :math:`(x_q - x_{q-1})/|d|`, is above 1 (no entry crosses it) on lanes left at (0, 1, 0),
+    as are q = 0, q = K and m = 0. Past a local depth of :data:`DEPTH_DONE` the rest of the interval is one piece
+    (the entry's build does so from its own depth, at least this one: colour weighted below e^-25)."""
+    x = tf.points[:, 0].astype(np.float32)
+    K = len(x)
+    X, OPQ, WQ, lam = _linear_constants(tf, length_over_h, substeps)
+    k = dr.arange(mi.UInt32, (2 * n - 1) * (K + 1))
+    m = mi.Int32(k // (K + 1)) - (n - 1)
+    q = k % (K + 1)
+    step = dr.opaque(mi.Float, (hi - lo) / max(n - 1, 1))
+    d = mi.Float(m) * step
+    rising = m > 0
+    inner = (q >= 1) & (q <= K - 1) & (m != 0)
+    xa = dr.gather(mi.Float, X, dr.select(inner, q - 1, 0))
+    xb = dr.gather(mi.Float, X, dr.select(inner, q, 0))
+    s0 = dr.select(rising, xa, xb)
+    span = dr.select(inner, (dr.select(rising, xb, xa) - s0) / dr.select(inner, d, 1.0), 0.0)
+    u_end = dr.select(inner & (span <= 1.0 + 1e-3), span, 0.0)
+    u = mi.Float(0.0)
+    tau = mi.Float(0.0)
+    T = mi.Float(1.0)
+    C = dr.zeros(mi.Color3f, dr.width(k))
+    wq0 = dr.gather(mi.Float, WQ, q)
+    opq = dr.gather(mi.Bool, OPQ, q)
+    classify = tf.eval  # a callable: the TF dataclass itself must not enter the loop
+    while u < u_end:
+        wq = dr.select(tau > DEPTH_DONE, 2.0, wq0)
+        u_next = dr.minimum(u + wq, u_end)
+        c, e, dtau = _piece_terms_linear(classify, u, u_next, s0, d, lam, opq)
+        C += T * c
+        T *= e
+        tau += dtau
+        u = u_next
+    return C, T, tau
+
+
+def _linear_constants(tf, length_over_h, substeps, wrt=None):
+    """``(X, OPQ, WQ, lam)``: :func:`_build_table_linear`'s breaks, opaque intervals, widest sub-piece per interval
+    and step length (see there)."""
+    x = tf.points[:, 0].astype(np.float32)
+    X = _const(x, wrt)
+    a_pts = np.clip(tf.points[:, 4], 0.0, 1.0)
+    a_max = np.maximum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
+    with np.errstate(divide="ignore"):
+        kappa = np.where(a_max >= 1.0, np.inf, -np.log1p(-a_max))
+    a_min = np.minimum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
+    OPQ = mi.Bool((a_min >= 1.0).tolist())
+    lam = dr.opaque(mi.Float, length_over_h)
+    width_q = np.where(kappa > 0.0, PIECE_DEPTH / (float(length_over_h) * np.where(kappa > 0, kappa, 1.0)), 1.0)
+    WQ = _const(np.clip(np.nan_to_num(width_q, nan=1.0 / substeps), 1.0 / substeps, 1.0).astype(np.float32), wrt)
+    return X, OPQ, WQ, lam
+
+
+def _piece_terms_linear(classify, u, u_next, s_f, d, lam, opq):
+    """``(c, e, dtau)``: one piece [u, u_next] of :func:`_build_table_linear`'s plain build (d != 0): its colour
+    ``T``-free share (``C += T c``), transmittance and optical depth, by the same arithmetic."""
+    c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
+    c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
+    c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+    a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+    width = u_next - u
+    mean = _mean_neg_log1m(a_a, a_b)
+    mean = dr.select((mean == dr.inf) & ~opq, SLIVER_MEAN, mean)
+    dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
+    w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
+    return scale * (w_a * c_a + w_b * c_b), e, dtau
+
+
+@dr.syntax
+def _build_table_shared(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
+    r""":func:`_build_table_linear`'s plain build (``wrt`` None), each entry in three parts: its pieces up to the
+    first break behind which the next TF interval lies whole inside the entry (the build's own loop), the whole
+    intervals from :func:`_interval_composites` (one gather and a few FMAs each: the same pieces, computed once per
+    diagonal and interval), then its pieces from the last break on (the build's loop again). review183."""
+    idx, s_f, s_b = _entries(lo, hi, n, None, None)
+    width_e = dr.width(idx)
+    d = s_b - s_f
+    x = tf.points[:, 0].astype(np.float32)
+    K = len(x)
+    X, OPQ, WQ, lam = _linear_constants(tf, length_over_h, substeps)
+    Cq, Eq, Tq = _interval_composites(tf, lo, hi, n, length_over_h, substeps)
+    dr.eval(Cq, Eq, Tq)
+    first, end = _substeps_to_take(tf, s_f, s_b, substeps)
+    u = mi.Float(first) * (1.0 / substeps)
+    u_end = mi.Float(end) * (1.0 / substeps)
+    rising = d > 0.0
+    ib = dr.select(d == 0.0, mi.UInt32(K), _breaks_behind(X, K, s_f, d, rising, u))
+    row = mi.UInt32(mi.Int32(idx % n) - mi.Int32(idx // n) + (n - 1)) * (K + 1)
+    tau = dr.zeros(mi.Float, width_e)
+    T = dr.full(mi.Float, 1.0, width_e)
+    C = dr.zeros(mi.Color3f, width_e)
+    whole = dr.zeros(mi.Bool, width_e)
+    classify = tf.eval  # a callable: the TF dataclass itself must not enter the loop
+    phase = mi.UInt32(0)  # 0: up to the first whole interval; 1: whole intervals; 2: the rest
+    while (u < u_end) & (phase != 1):
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
+        q = dr.select(rising, ib, K - ib)
+        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
+        u_next = _piece_end(u, u + wq, u_brk, u_end)
+        c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
+        c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
+        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+        a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+        a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
+        width = u_next - u
+        mean = _mean_neg_log1m(a_a, a_b)
+        mean = dr.select((mean == dr.inf) & (d != 0.0) & ~dr.gather(mi.Bool, OPQ, q), SLIVER_MEAN, mean)
+        dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
+        w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
+        C += T * (scale * (w_a * c_a + w_b * c_b))
+        T *= e
+        tau += dtau
+        passed = u_brk <= u_next
+        ib = dr.select(passed, ib + 1, ib)
+        u = u_next
+        # the next interval whole inside the entry (phase 0 alone): its composite
+        xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        whole = (phase == 0) & passed & (ib < K) & (d != 0.0) & ((xb2 - s_f) / d <= u_end)
+        phase = dr.select(whole, mi.UInt32(1), phase)
+    while phase == 1:
+        q = dr.select(rising, ib, K - ib)
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib))
+        k = row + q
+        C += T * dr.gather(mi.Color3f, Cq, k)
+        tau += dr.gather(mi.Float, Tq, k)
+        T *= dr.gather(mi.Float, Eq, k)
+        u = (xb - s_f) / d
+        ib += 1
+        xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        go = (ib < K) & ((xb2 - s_f) / d <= u_end)
+        phase = dr.select(go, mi.UInt32(1), mi.UInt32(2))
+    while u < u_end:
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
+        q = dr.select(rising, ib, K - ib)
+        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
+        u_next = _piece_end(u, u + wq, u_brk, u_end)
+        c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
+        c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
+        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+        a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+        a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
+        width = u_next - u
+        mean = _mean_neg_log1m(a_a, a_b)
+        mean = dr.select((mean == dr.inf) & (d != 0.0) & ~dr.gather(mi.Bool, OPQ, q), SLIVER_MEAN, mean)
+        dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
+        w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
+        C += T * (scale * (w_a * c_a + w_b * c_b))
+        T *= e
+        tau += dtau
+        ib = dr.select(u_brk <= u_next, ib + 1, ib)
+        u = u_next
+    tau = mi.Float(dr.minimum(tau, 1e30))
+    return _tensor(idx, n, C, one_minus_exp(tau)), tau
 
 
 def clip01(a):
