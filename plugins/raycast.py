@@ -911,7 +911,10 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                         pass
                 # a derivative of this image's own rays may follow: sample() counts its calls (several: passes
                 # of samples, other seeds than one wavefront's) and keeps its final state for render_backward
-                replay = bool(inputs) and self._replays_primal(op)
+                # (review184: and only where the image can be differentiated, its op holding a parameter with its
+                # gradient enabled: mi.render(scene) under dr.suspend_grad, a fit's preview, marked the bricks
+                # for a replay no backward follows and kept the state: 1629 ops against the plain 1582)
+                replay = bool(inputs) and self._replays_primal(op) and _differentiable(op)
                 keep = replay and self.renderer.keeps_final(scene, inputs)
                 # (a medium in a shape that is not its grid's box: the rays' pieces inside it, for the replay)
                 pieces = replay and self.renderer.keeps_pieces(scene)
@@ -1093,6 +1096,21 @@ def _shown(value) -> str:
 
 #: traversed values that gradients reach (mi.ParamFlags.Differentiable)
 DIFFERENTIABLE = frozenset({"tf_points_color", "tf_points_alpha", "ambient", "diffuse", "specular", "shininess"})
+
+
+def _differentiable(op) -> bool:
+    """Whether the image of Mitsuba's render op ``op`` can be differentiated: the op holds ``mi.render``'s
+    parameters (Dr.Jit's custom op sees those it is given and nothing else of the scene), one with its gradient
+    enabled. ``mi.render(scene)`` (no parameters: a fit's preview, ``benchmarks/common.py``'s ``forward()``)
+    cannot, whatever the scene's gradients: its render traces the plain forward kernel (no bricks marked, no state
+    kept for a replay; review184). Not seen here: ``mi.render(scene, params)`` under ``dr.suspend_grad()``
+    (Mitsuba's op suspends gradients itself before it calls the integrator, and Dr.Jit says nothing of the scopes
+    outside), which keeps its state as before."""
+    params = getattr(op, "params", None)
+    if not hasattr(params, "keys"):
+        return False
+    with dr.resume_grad():  # mi.render suspends gradients while integrators run
+        return any(_grad_enabled(params[k]) for k in params.keys())
 
 
 def _grad_enabled(value) -> bool:
