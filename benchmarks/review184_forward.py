@@ -6,8 +6,8 @@ The case: grad_cost_scan.py's "mni post none: grid data" (the MNI scan, post-cla
 1 spp). Three gradients first (the compacted flush from the second on), then ``--repeats`` rounds of ``new``,
 ``old``, ``new2``, ``old2`` forward renders (``benchmarks/common.py``'s ``forward()``), the code before restored by
 making ``plugins/raycast.py``'s ``_differentiable`` answer True; the march kernel's op count for each. Prints the
-medians (ms) and their ratios to ``old``. ``--gradient``: the gradient each mode's preview is followed by, timed instead (each mode's steps a preview
-and a gradient).
+medians (ms) and their ratios to ``old``. ``--gradient``: the gradient each mode's preview is followed by, timed
+instead (each mode's step a preview and a gradient).
 
     python benchmarks/review184_forward.py [--res 256] [--repeats 15] [--gradient] [--variant llvm_ad_rgb]
 """
