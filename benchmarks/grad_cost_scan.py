@@ -9,7 +9,7 @@ For each case (a scene, the parameters differentiated), in one process:
 the forward render (``mi.render`` under ``dr.suspend_grad``), and the gradient
 (``mi.render(scene, params)`` then ``dr.backward`` of the image's mean
 squared error to a target: the primal render plus the adjoint replay),
-alternated ``--repeats`` times after a warm-up of each (kernels traced);
+alternated ``--repeats`` times after a warm-up of each (kernels traced; two gradients, see measure);
 medians and their ratio. Target (issue 17): gradient / forward <= 3.
 
     python benchmarks/grad_cost_scan.py [--res 256] [--repeats 5] [--json results-grad-cost-scan.json] [--only TEXT]
@@ -50,8 +50,12 @@ def measure(make, keys_of, repeats: int) -> dict:
     forward, gradient = fns[0]
     _, gradient_noskip = fns[1]
     forward()
-    gradient()  # warm-up: trace and compile both
-    gradient_noskip()
+    # warm-up: trace and compile both; twice, since a grid's first gradient runs on AD and its second traces and
+    # compiles review160's compact flush, which every later gradient takes (review184: a forward render no longer
+    # counts as the grid's first, so one warm-up left that compile in the first timed gradient)
+    for _ in range(2):
+        gradient()
+        gradient_noskip()
     fw, gr, gn = [], [], []
     for _ in range(repeats):
         for fn, out in ((forward, fw), (gradient, gr), (gradient_noskip, gn)):
