@@ -4,7 +4,8 @@
 piecewise-linear TF, one sample per pixel. Reports the first frame (with
 kernel compilation) separately, then seconds per frame (median of the
 later frames) and millions of samples per second (samples actually taken,
-counted by the kernel itself).
+counted by the kernel itself in an untimed frame of the same rays: the timed
+frames run without the counter, as a user's render does).
 
 In the same process and alternating, frame by frame: the same render as
 main's march does it (:class:`rcq.volume.lookup.DataLookup` swapped in for
@@ -65,6 +66,10 @@ def main(argv=None) -> int:
 
     first, _ = timed(frame, 0)
     samples = float(dr.sum(renderer.last_steps)[0])
+    # the timed frames without the counter (review177: the per-ray counter is about 20 of the loop's 420
+    # instructions a sample, 3 to 5 % of its time, work no user's render does); the frames are the same rays with
+    # the same seed, so they take the same samples: counted again after the timing, and checked equal
+    renderer.count_samples = False
     from rcq.volume.lookup import DataLookup
 
     grid = renderer._grid
@@ -103,6 +108,11 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             fn()
             t[k].append(time.perf_counter() - t0)
+    renderer.count_samples = True
+    frame()
+    if float(dr.sum(renderer.last_steps)[0]) != samples:
+        raise SystemExit("throughput: the frames took another number of samples than the counted one")
+    renderer.count_samples = False
     times = t["packed"]
     per_frame = statistics.median(times)
 
