@@ -814,14 +814,18 @@ def cmd_scene(args) -> int:
 
     if not args.output.lower().endswith(".xml"):
         raise OptionError(f"-o must name an .xml file (got {args.output!r})")
-    prep = rs.prepare(args.scan, **_scan_options(args))
-    rs.write(prep, args.output)
+    # review187: --raycast as rcq render of the scan takes it (parsed, checked and its TF files found alike), written
+    # into the scene's <integrator>, so that the scene renders what rcq render SCAN --raycast ... renders
+    raycast = _raycast(args, beside=args.scan)
+    opts = _scan_options(args)
+    prep = rs.prepare(args.scan, **opts)
+    rs.write(prep, args.output, raycast=raycast)
     vol = os.path.join(os.path.dirname(os.path.abspath(args.output)), "data",
                        os.path.splitext(os.path.basename(args.output))[0] + ".vol")
     import shlex
 
-    print(f"wrote {args.output} and {vol} ({prep.info['preset']}{_spacing_taken(prep, args)}); render it with rcq "
-          f"render {shlex.quote(args.output)} -o out.png")
+    print(f"wrote {args.output} and {vol} ({_preset_said(prep, raycast, opts.get('preset'))}"
+          f"{_spacing_taken(prep, args)}); render it with rcq render {shlex.quote(args.output)} -o out.png")
     return 0
 
 
@@ -1161,7 +1165,13 @@ def build_parser() -> argparse.ArgumentParser:
                                  ".vtk, .npy, .vol, a DICOM .dcm or folder, or raw voxels (--shape, --dtype)")
     sc.add_argument("-o", "--output", required=True, help="output .xml (the data goes to data/<name>.vol beside it)")
     sc.add_argument("--spp", type=_positive, default=None, help="samples per pixel written into the scene (default 1)")
+    sc.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
+                    help="raycast options written into the scene's integrator beyond the preset's, as rcq render of "
+                         "the scan takes them (e.g. samples_per_voxel=8); a tf=FILE.json is copied into data/ "
+                         "beside the scene as data/<name>.FILE.json, which the scene names")
     _add_scan_flags(sc)
+    sc.add_argument("-q", "--quiet", action="store_true",
+                    help="as rcq render's (this command draws no progress; its result line and notices stay)")
     sc.set_defaults(func=cmd_scene)
 
     w = sub.add_parser("sweep", help="render a grid of settings: images, differences, times, contact sheet")

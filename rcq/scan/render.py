@@ -127,10 +127,34 @@ def check_render_memory(scan: Scan) -> None:
                          "larger machine")
 
 
-def write(prep: Prepared, xml_path: str, warn=warnings.warn) -> str:
+def written_raycast(prep: Prepared, raycast: dict | None) -> dict | None:
+    """The raycast options of the scene :func:`write` writes with ``raycast`` (``--raycast``): those the scan's
+    scene gives (its preset's TF and shading, ``samples_per_voxel``, ``opacity_aov``) changed by ``raycast`` as
+    :func:`render_scan` changes them (:func:`scan_raycast`, then ``set_options``'s rules: a new ``tf`` drops
+    the old one's ``tf_*``), refused as it refuses them; by name (:attr:`rcq.options.RaycastOptions.given`).
+    None without ``raycast``."""
+    from rcq.options import RaycastOptions
+    from rcq.scan.scene import _as_written, integrator_properties, scene_xml
+
+    raycast = scan_raycast(prep, raycast)
+    if not raycast:
+        return None
+    _, settings, _ = _as_written(prep.scan, prep.settings)
+    base = RaycastOptions(**integrator_properties(scene_xml(prep.scan, "data/scene.vol", prep.tf, settings)))
+    return _with_raycast(base, raycast, base.with_).given
+
+
+def write(prep: Prepared, xml_path: str, warn=warnings.warn, raycast: dict | None = None) -> str:
     """Write the scene (XML and data beside it); returns the XML's path. A scan too far from the origin
-    (:func:`far_from_origin`) is written centred on it, with a warning and the offset in the XML's comment."""
+    (:func:`far_from_origin`) is written centred on it, with a warning and the offset in the XML's comment.
+    ``raycast``: options of the integrator beyond the preset's (``--raycast``, :func:`written_raycast`), so that
+    ``mi.load_file`` of the scene renders what :func:`render_scan` with them does; a ``.json`` TF file among
+    them is copied into the scene's data/ folder (:func:`rcq.scan.scene.write_scene`)."""
+    integrator = written_raycast(prep, raycast)  # (refused before anything is written)
     comment = prep.comment()
+    if raycast:
+        comment += "\n     raycast options given on the command line: " + ", ".join(f"{k}={v}" for k, v in
+                                                                                raycast.items())
     if far_from_origin(prep.scan):
         c = prep.scan.centre
         warn(f"scan {prep.scan.source!r} lies {np.linalg.norm(c):.4g} mm from the origin, too far for Mitsuba's "
@@ -138,7 +162,7 @@ def write(prep: Prepared, xml_path: str, warn=warnings.warn) -> str:
              "coordinates for the scanner's)")
         comment += f"\n     placed centred on the origin: the scanner's coordinates are these plus {_vec3(c)} mm"
         prep = dataclasses.replace(prep, scan=centred(prep.scan))
-    write_scene(prep.scan, xml_path, prep.tf, prep.settings, comment)
+    write_scene(prep.scan, xml_path, prep.tf, prep.settings, comment, integrator)
     return xml_path
 
 
@@ -160,7 +184,14 @@ def _set_raycast(scene, raycast: dict) -> None:
     """``--raycast`` options set on a scan's scene, the scene's own ``opacity_unit_distance`` named where
     ``opacity_correction=false`` would be refused over it."""
     renderer = scene.integrator().renderer
-    u = renderer.options.opacity_unit_distance
+    _with_raycast(renderer.options, raycast, renderer.set_options)
+
+
+def _with_raycast(options, raycast: dict, apply):
+    """``apply(**raycast)`` (a renderer's ``set_options``, or ``options.with_``) with the refusals of options
+    the scan's scene gives (``options``) named as such: what :func:`_set_raycast` and :func:`write`'s
+    ``raycast`` check alike (review187: ``rcq scene`` takes ``--raycast`` as ``rcq render`` of the scan does)."""
+    u = options.opacity_unit_distance
     if (u > 0 and "opacity_unit_distance" not in raycast
             and str(raycast.get("opacity_correction", "true")).lower() in ("false", "0")):
         # the scene's own opacity_unit_distance (the preset's, or the scan's voxel length where its one-voxel
@@ -173,11 +204,11 @@ def _set_raycast(scene, raycast: dict) -> None:
             "sample's opacity as the TF gives it, samples h/samples_per_voxel apart, h the scan's smallest "
             "voxel)")
     try:
-        renderer.set_options(**raycast)
+        return apply(**raycast)
     except OptionError as exc:
         # a refusal of the preset's shading that the user did not ask for (review76: --raycast
         # order=preintegrated on mr-generic said "it takes neither a 2D TF (levoy) nor shading")
-        shading = renderer.options.shading
+        shading = options.shading
         if shading != "none" and "shading" not in raycast and "shading" in str(exc):
             raise OptionError(f"{exc} (the scan's preset sets shading={shading!r}: add --raycast shading=none, or "
                               "pick a preset without shading)") from None

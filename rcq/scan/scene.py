@@ -65,10 +65,70 @@ def light_direction(origin, target, up) -> np.ndarray:
     return d / np.linalg.norm(d)
 
 
+def _property(name: str, value) -> str:
+    """One raycast option as an XML property of its declared type (:data:`rcq.options.BY_NAME`): a number by its
+    ``repr`` (Python's shortest digits that read back as the same float64, as Mitsuba's parser reads a
+    ``<float>``), a boolean as ``true``/``false``, an ``<rgb>`` as three numbers."""
+    from rcq.options import BY_NAME
+
+    kind = BY_NAME[name].type
+    if kind == "float":
+        text = repr(float(value))
+    elif kind == "integer":
+        text = str(int(value))
+    elif kind == "boolean":
+        text = "true" if value else "false"
+    elif kind == "rgb":
+        text = ", ".join(repr(float(x)) for x in value)
+    elif name == "tf_points":  # (its rows one a line, as written before; the numbers' digits as they are)
+        text = ";\n                ".join(" ".join(row.split()) for row in str(value).split(";") if row.strip())
+    else:
+        text = str(value)
+    if "\n" in text:
+        return f'<{kind} name={quoteattr(name)} value="{escape(text, {chr(34): "&quot;"})}"/>'
+    return f"<{kind} name={quoteattr(name)} value={quoteattr(text)}/>"
+
+
+def integrator_xml(options: dict) -> str:
+    """The ``<integrator type="raycast">`` block of ``options`` (names -> values, as
+    :attr:`rcq.options.RaycastOptions.given` holds them), in the options' declared order; ``samples_per_voxel``
+    as ``$f`` (the scene's ``<default name="f">``, which ``-D f=`` fills)."""
+    from rcq.options import OPTIONS
+
+    lines = ['<float name="samples_per_voxel" value="$f"/>' if o.name == "samples_per_voxel"
+             else _property(o.name, options[o.name]) for o in OPTIONS if o.name in options]
+    return ('<integrator type="raycast" id="integrator">\n        ' + "\n        ".join(lines)
+            + "\n    </integrator>")
+
+
+def integrator_properties(text: str) -> dict:
+    """The raycast integrator's properties in a scene's XML ``text`` (as :func:`scene_xml` writes it), by name,
+    as Mitsuba gives them to the plugin: ``<float>`` a float, ``<integer>`` an int, ``<boolean>`` a bool,
+    ``<string>`` and ``<rgb>`` their text (which the options read as three numbers); ``$name`` from the
+    scene's ``<default>``s."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(text)
+    defaults = {d.get("name"): d.get("value") for d in root.iter("default")}
+    (node,) = [n for n in root.iter("integrator") if n.get("type") == "raycast"]
+    out = {}
+    for child in node:
+        value = child.get("value")
+        if value.startswith("$"):
+            value = defaults[value[1:]]
+        out[child.get("name")] = {"float": float, "integer": int, "boolean": lambda v: v.lower() == "true"}.get(
+            child.tag, str)(value)
+    return out
+
+
 def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings: SceneSettings,
-              comment: str = "") -> str:
-    """The scene's XML text; ``vol_file`` as it should appear (relative to the XML's folder)."""
+              comment: str = "", integrator: dict | None = None) -> str:
+    """The scene's XML text; ``vol_file`` as it should appear (relative to the XML's folder). ``integrator``:
+    the raycast options to write in place of those ``tf`` and ``settings`` give (review187: ``rcq scene
+    --raycast``'s, merged with those), ``samples_per_voxel`` among them (the ``<default name="f">``)."""
     s = settings
+    if integrator is not None:
+        s = replace(s, samples_per_voxel=float(integrator["samples_per_voxel"]))
     origin, target, up = camera(scan.corners(), s.azimuth, s.elevation, s.fov, s.distance)
     # the clipping planes from the scan's size (Mitsuba's defaults, 0.01 and 1e4, clip away a box of nanometre
     # voxels or one of metres, e.g. a micro-CT's micrometres read as mm): the camera's distance to the box's
@@ -108,19 +168,23 @@ def scene_xml(scan: Scan, vol_file: str, tf: transfer.TransferFunction, settings
         light = (f'\n    <emitter type="directional">\n        <vector name="direction" '
                  f'value="{_vec(s.light_direction or light_direction(origin, target, up))}"/>\n'
                  f'        <rgb name="irradiance" value="{s.light:g}"/>\n    </emitter>')
+    f = f"{s.samples_per_voxel:g}"
+    if float(f) != s.samples_per_voxel:  # (review187: an f that %g rounds, e.g. --raycast's, by its own digits)
+        f = repr(float(s.samples_per_voxel))
+    raycast = (integrator_xml(integrator) if integrator is not None else f"""<integrator type="raycast" id="integrator">
+        <float name="samples_per_voxel" value="$f"/>
+        {tf_xml}{shade}
+        <boolean name="opacity_aov" value="{str(s.opacity_aov).lower()}"/>
+    </integrator>""")
     width = s.width or "$res"  # square unless a width is given: -D res=N resizes the whole image
     note = f"<!-- {escape(comment).replace('--', '- -')} -->\n" if comment else ""
     return f"""{note}<scene version="3.0.0">
     <default name="spp" value="{s.spp}"/>
     <default name="res" value="{s.res}"/>
     <default name="width" value="{width}"/>
-    <default name="f" value="{s.samples_per_voxel:g}"/>
+    <default name="f" value="{f}"/>
 
-    <integrator type="raycast" id="integrator">
-        <float name="samples_per_voxel" value="$f"/>
-        {tf_xml}{shade}
-        <boolean name="opacity_aov" value="{str(s.opacity_aov).lower()}"/>
-    </integrator>
+    {raycast}
 
     <!-- world units are millimetres, RAS+ (x right, y anterior, z superior) -->
     <sensor type="perspective" id="camera">
@@ -218,9 +282,45 @@ def _as_written(scan: Scan, settings: SceneSettings, comment: str = ""):
     return data, settings, comment
 
 
+def _tf_copies(integrator: dict, stem: str) -> tuple[dict, dict]:
+    """``(integrator, copies)``: the options with each ``.json`` TF file they name (``tf``'s, and those of
+    ``volume_tf``'s volumes: absolute paths, as :func:`rcq.io.scene.user_tf_files` gives them) named as its copy
+    ``data/<stem>.<file name>`` beside the scene, and ``copies``: that name -> the file copied. A scene's relative
+    names are found from its own folder wherever it is loaded from (Mitsuba's resolver holds that folder while
+    the scene loads), so the scene and its data/ folder can be moved or handed on together."""
+    import json
+
+    copies: dict = {}
+    by_file: dict = {}
+
+    def copy_of(name):
+        if not (isinstance(name, str) and name.endswith(".json")):
+            return name
+        src = os.path.abspath(name)
+        if src not in by_file:
+            base, n = f"{stem}.{os.path.basename(src)}", 1
+            while f"data/{base}" in copies:  # two files of one name from two folders
+                n += 1
+                base = f"{stem}.{n}.{os.path.basename(src)}"
+            by_file[src] = f"data/{base}"
+            copies[by_file[src]] = src
+        return by_file[src]
+
+    out = dict(integrator)
+    if "tf" in out:
+        out["tf"] = copy_of(out["tf"])
+    if isinstance(out.get("volume_tf"), str):
+        table = json.loads(out["volume_tf"])  # (checked by the options already)
+        out["volume_tf"] = json.dumps({k: copy_of(v) if isinstance(v, str) else {**v, "tf": copy_of(v["tf"])}
+                                       if isinstance(v, dict) and "tf" in v else v for k, v in table.items()})
+    return out, copies
+
+
 def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: SceneSettings,
-                comment: str = "") -> str:
-    """Write ``path`` (XML) and its data ``data/<stem>.vol`` beside it; returns the .vol's path.
+                comment: str = "", integrator: dict | None = None) -> str:
+    """Write ``path`` (XML) and its data ``data/<stem>.vol`` beside it; returns the .vol's path. ``integrator``: the
+    raycast options to write (:func:`scene_xml`); a ``.json`` TF file they name is copied into data/ as
+    ``data/<stem>.<file name>`` and the scene names the copy (:func:`_tf_copies`).
 
     An oblique scan with two or three one-voxel axes (:func:`one_voxel_axes_doubled`) is written with each such axis
     repeated (two equal voxels over the same box; ``to_world`` unchanged), and raycast's
@@ -231,12 +331,23 @@ def write_scene(scan: Scan, path: str, tf: transfer.TransferFunction, settings: 
     vol = os.path.join(folder, "data", f"{stem}.vol")
     from rcq.io.images import refuse_folder
 
-    for out in (path, vol):  # both checked before either is written
+    copies: dict = {}
+    if integrator is not None:
+        integrator, copies = _tf_copies(integrator, stem)
+    targets = {os.path.join(folder, *name.split("/")): src for name, src in copies.items()}
+    for out in (path, vol, *targets):  # all checked before any is written
         refuse_folder(out)
     os.makedirs(os.path.join(folder, "data"), exist_ok=True)
     data, settings, comment = _as_written(scan, settings, comment)
     write_vol(vol, data.astype(np.float32))
-    text = scene_xml(scan, f"data/{stem}.vol", tf, settings, comment)
+    for target, src in targets.items():
+        if os.path.realpath(target) != os.path.realpath(src):  # (the scene rewritten over its own copy: kept)
+            import shutil
+
+            tmp = f"{target}.tmp{os.getpid()}"
+            shutil.copyfile(src, tmp)
+            os.replace(tmp, target)
+    text = scene_xml(scan, f"data/{stem}.vol", tf, settings, comment, integrator)
     tmp = f"{path}.tmp{os.getpid()}"
     with open(tmp, "w", encoding="utf-8") as fh:
         fh.write(text)
