@@ -166,3 +166,30 @@ def test_samples_per_voxel_is_written_with_its_own_digits(tmp_path, monkeypatch)
                     (["--samples-per-voxel", "4"], "4")):
         assert cli.main(["scene", scan, "--res", "8", "-o", "s/ct.xml", "-q", *args]) == 0
         assert ET.parse("s/ct.xml").getroot().find("default[@name='f']").get("value") == f, args
+
+
+@pytest.mark.parametrize("tf", ["linear", "levoy"])
+def test_a_tf_object_from_python_is_written_by_its_options(tmp_path, tf):
+    """``rcq.scan.write(prep, "s/ct.xml", raycast={"tf": LinearTF(...)})`` (as ``render_scan`` takes it), a TF object
+    of two points with float64 digits float32 cannot hold (0.123456789012), or a ``LevoyTF``. Before: no
+    ``raycast`` argument (TypeError). Now the scene's integrator gives ``tf="linear"`` and its points by their
+    ``repr`` (``levoy``: ``tf_iso``, ``tf_radius``, ``<rgb name="tf_color">``, ``tf_alpha``), and the loaded scene
+    renders ``render_scan``'s image bit for bit."""
+    import rcq.scan
+    from rcq.optics import transfer
+
+    obj = (transfer.LinearTF([[0.123456789012, 0, 0, 0, 0], [1, 1, 0.5, 0.25, 0.9]]) if tf == "linear"
+           else transfer.LevoyTF(iso=0.5, radius=1.5, color=(1.0, 0.5, 0.25), alpha=0.8))
+    prep = rcq.scan.prepare(_centred_scan(tmp_path / "ct.nii.gz"), res=16, preset="ct-bone" if tf == "levoy"
+                            else "mr-generic")
+    raycast = {"tf": obj, "shading": "none"}
+    mine = rcq.scan.render_scan(prep, raycast=raycast)
+    xml = str(tmp_path / "s" / "ct.xml")
+    rcq.scan.write(prep, xml, raycast=raycast)
+    props = _integrator(xml)
+    assert props["tf"] == ("string", tf)
+    if tf == "linear":
+        assert " ".join(props["tf_points"][1].split()) == "0.123456789012 0.0 0.0 0.0 0.0; 1.0 1.0 0.5 0.25 0.9"
+    else:
+        assert props["tf_color"] == ("rgb", "1.0, 0.5, 0.25") and props["tf_radius"] == ("float", "1.5")
+    np.testing.assert_array_equal(_loaded_render(xml), mine)

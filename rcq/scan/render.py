@@ -28,6 +28,7 @@ import numpy as np
 import rcq.scan.presets as presets
 from rcq.errors import OptionError, RcqError
 from rcq.io.readers import Scan, read_scan
+from rcq.optics.transfer import TF_CLASSES
 from rcq.scan.check import range_text, tf_warnings
 from rcq.scan.scene import SceneSettings, write_scene
 from rcq.scan.views import camera, distance, view_angles
@@ -141,7 +142,17 @@ def written_raycast(prep: Prepared, raycast: dict | None) -> dict | None:
         return None
     _, settings, _ = _as_written(prep.scan, prep.settings)
     base = RaycastOptions(**integrator_properties(scene_xml(prep.scan, "data/scene.vol", prep.tf, settings)))
-    return _with_raycast(base, raycast, base.with_).given
+    given = _with_raycast(base, raycast, base.with_).given
+    tf = given.get("tf")
+    if isinstance(tf, TF_CLASSES):  # a TF object from Python (raycast={"tf": LinearTF(...)}): written by its options
+        from rcq.options import _TF_FIELD, _TF_PARAMS
+
+        given["tf"] = tf.kind
+        if tf.kind == "linear":  # (each number by its repr: the float64 the object holds)
+            given["tf_points"] = "; ".join(" ".join(repr(float(v)) for v in row) for row in tf.points)
+        else:
+            given.update({n: getattr(tf, _TF_FIELD[n]) for n in _TF_PARAMS[tf.kind]})
+    return given
 
 
 def write(prep: Prepared, xml_path: str, warn=warnings.warn, raycast: dict | None = None) -> str:
