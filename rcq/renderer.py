@@ -195,9 +195,10 @@ _SEVERAL_VOLUMES_HINT = (
     "(albedo.data of a gridvolume, albedo.value.value of a constant; physical mode) and the integrator's TF and "
     "Phong arrays, reverse and forward; of several media, each medium's sigma_t.data and the integrator's TF "
     "arrays (tf_points_color, tf_points_alpha) and Phong coefficients, reverse (dr.backward) and forward "
-    "(dr.forward_to, dr.forward_from), where every volume is rendered by physical absorption (no single "
-    "scattering) or a post- or pre-classified TF, unshaded or shaded by Phong (review167, review181). To optimise "
-    "these "
+    "(dr.forward_to, dr.forward_from), where every volume is rendered by physical absorption or a post- or "
+    "pre-classified TF, unshaded or shaded by Phong, and each medium's sigma_t.data in reverse mode where media "
+    "scatter light (physical single scattering, each shadow ray through every medium: review167, review181, "
+    "review188). To optimise these "
     "volumes otherwise: render one medium per scene for gradients (the others in a scene of their own; what they "
     "shadow or scatter is then left out of its image), or put them into "
     "one gridvolume of one medium (held by all their shapes: one medium may be the interior of several shapes), "
@@ -1478,7 +1479,16 @@ class VolumeRenderer:
         if len(grids) > 1 and self.several_media_forward:
             # several media (review181): each volume's plan, the asked media's data and the integrator's TF arrays
             # attached (what _media_backward marches), for forward mode's march through march_volumes
-            return self._media_plans(scene, inputs)
+            plans = self._media_plans(scene, inputs)
+            scattering = [p.grid.shape_id for p in plans if p.source is not None]
+            if scattering:  # (its shadow walks would be loops reading attached values inside the camera's loop)
+                raise OptionError(
+                    f"a forward-mode derivative (dr.forward) of a scene with several volumes ({_volume_names(grids)}) "
+                    f"whose media scatter light (single scattering: {', '.join(map(repr, scattering))}) is not "
+                    f"supported (gradients enabled on {', '.join(self._media_input_names(grids, inputs))}): take "
+                    "the reverse mode (dr.backward), which differentiates each medium's sigma_t.data there "
+                    "(review188), or render one medium per scene")
+            return plans
         if len(grids) > 1:
             raise OptionError(
                 f"a forward-mode derivative (dr.forward) of a scene with several volumes ({_volume_names(grids)}) "
@@ -1662,6 +1672,11 @@ class VolumeRenderer:
     #: several media: order='pre' differentiated too (review181), each pre-classified volume's grid classified
     #: afresh from the attached data and TF arrays (the replay's AD through it); False: refused (the code before)
     several_media_pre = True
+    #: several media: physical mode's single scattering differentiated too in reverse mode (review188), each asked
+    #: medium's data through its samples' sources and through every shadow ray's pieces in it (the shadow rays of
+    #: every medium's samples, :func:`rcq.march.scatter.media_shadow_transmittance` given the attached grids);
+    #: False: refused (the code before)
+    several_media_scattering = True
 
     @staticmethod
     def _media_input_names(grids, inputs) -> list:
@@ -1703,7 +1718,7 @@ class VolumeRenderer:
         for g in grids:
             opts = self.options.for_volume(self._tf_key(g))
             why = None
-            if opts.tf is None and self.scattering(scene, g) is not None:
+            if opts.tf is None and not self.several_media_scattering and self.scattering(scene, g) is not None:
                 why = f"the medium of {g.shape_id!r} scatters light (single scattering's shadow rays cross the media)"
             elif opts.tf is not None and opts.order not in (("post", "pre") if self.several_media_pre else ("post",)):
                 why = f"the volume {g.shape_id!r} is rendered with order={opts.order!r}"
@@ -1715,8 +1730,9 @@ class VolumeRenderer:
                 raise OptionError(
                     f"gradients of a scene with several volumes ({_volume_names(grids)}; gradients enabled on "
                     f"{names}) take each medium's sigma_t.data and the integrator's TF and Phong arrays, reverse "
-                    "and forward, where every volume is rendered by physical absorption (no single scattering) or a "
-                    "post- or pre-classified TF (unshaded or Phong), but " + why + ": " + _SEVERAL_VOLUMES_HINT)
+                    "and forward, where every volume is rendered by physical absorption (single scattering: the "
+                    "data in reverse mode) or a post- or pre-classified TF (unshaded or Phong), but " + why + ": "
+                    + _SEVERAL_VOLUMES_HINT)
         return self.options
 
     def _media_plans(self, scene, inputs: dict, leaf: bool = False) -> list:
@@ -1729,7 +1745,7 @@ class VolumeRenderer:
         self._media_gradient_options(scene, inputs)
         grids = self.grids(scene)
         lights, view = self._lights_and_view(scene)
-        out = []
+        attached, made = [], []
         with dr.resume_grad():
             for i, g in enumerate(grids):
                 key = f"sigma_t.data@{i}"
@@ -1745,10 +1761,32 @@ class VolumeRenderer:
                         dr.enable_grad(lookup.array)
                         lookup.leaf_of = inputs[key].array
                     g = dataclasses.replace(g, lookup=lookup)
+                attached.append(g)
+                made.append((g, _AttachedOptions(opts, tf_inputs), self._volume_lights(g, lights)))
+            # physical single scattering (review188): each volume's samples scatter with its own albedo and phase,
+            # their shadow rays walked through every volume's attached grid (the pieces in each asked medium carry
+            # its data's gradient, rcq.march.scatter.media_shadow_transmittance)
+            scatters = [None if opts.tf is not None else self._attached_scattering(scene, g, attached)
+                        for g, opts, _ in made]
+            colour = None
+            for _ in range(2):  # (one volume makes colour, another none: every compositor coloured, as plans())
+                out = [make_plan(g, opts, li, view, scatter=sc, caches=new_caches(), with_color=colour,
+                                 behind=self.behind(scene, grids))
+                       for (g, opts, li), sc in zip(made, scatters, strict=True)]
                 # (order='pre': the classified grid classified afresh from the attached data and TF arrays)
-                out.append(make_plan(g, _AttachedOptions(opts, tf_inputs), self._volume_lights(g, lights), view,
-                                     caches=new_caches(), behind=self.behind(scene, grids)))
+                if len({p.compositor.with_color for p in out}) == 1:
+                    break
+                colour = True
         return out
+
+    def _attached_scattering(self, scene, g, attached: list):
+        """:meth:`scattering` of the several media's volume ``g`` in a gradient plan, its shadow rays' walk
+        (:class:`rcq.march.scatter.MediaExit`) through the ``attached`` grids (every volume's, the asked media's
+        lookups attached), None where it does not scatter."""
+        sc = self.scattering(scene, g)
+        if sc is None or not isinstance(sc.exit, MediaExit):
+            return sc
+        return dataclasses.replace(sc, exit=dataclasses.replace(sc.exit, grids=tuple(attached)))
 
     def _media_backward(self, scene, ray, sampler, dL, d_opacity, inputs: dict) -> None:
         """:meth:`backward` of several media (review167): each asked medium's sigma_t.data (``sigma_t.data@i``),

@@ -433,17 +433,18 @@ def _refusal(scene, keys, forward=False):
 
 
 def test_what_several_media_do_not_take_is_refused_saying_what_is_supported():
-    """The cases of several media not finished stay refused, each saying what is supported: a pre-integrated
-    TF (forward mode and order='pre', refused here until review181: tests/test_review181.py), single scattering (a
-    sun with albedo 0.6: its shadow rays cross the media), and a medium's albedo asked; the message names the
-    asked parameters and says that one medium (in one shape or several shapes) is differentiated and one medium
-    may be the interior of several shapes."""
+    """The cases of several media not finished stay refused, each saying what is supported: a pre-integrated TF (forward
+    mode and order='pre', refused here until review181: tests/test_review181.py), single scattering's forward mode (a
+    sun with albedo 0.6; its reverse mode since review188), and a medium's albedo asked; the message names the asked
+    parameters and says that one medium (in one shape or several shapes) is differentiated and one medium may be the
+    interior of several shapes."""
     said = _refusal(_two_media({**TF, "order": "preintegrated"}), ["s1.interior_medium.sigma_t.data"], forward=True)
     assert "order='preintegrated'" in said and "reverse and forward" in said and "'s1'" in said, said
-    said = _refusal(_two_media({}, albedo=0.6, light=True), ["s0.interior_medium.sigma_t.data"])
-    assert "physical absorption (no single scattering)" in said and "scatters light" in said, said
+    # (single scattering: reverse mode since review188, tests/test_review188.py; forward mode refused)
+    said = _refusal(_two_media({}, albedo=0.6, light=True), ["s0.interior_medium.sigma_t.data"], forward=True)
+    assert "scatter light" in said and "reverse mode (dr.backward)" in said, said
+    said = _refusal(_two_media({}, albedo=0.6, light=True), ["s0.interior_medium.albedo.value.value"])
     for what in ("one medium (in one shape or several shapes)", "one medium may be the interior of several shapes",
                  "prbvolpath"):
         assert what in said, (what, said)
-    said = _refusal(_two_media({}, albedo=0.6, light=True), ["s0.interior_medium.albedo.value.value"])
     assert "several volumes" in said and "'albedo.value.value'" in said, said

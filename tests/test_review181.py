@@ -446,18 +446,21 @@ def test_pre_classified_media_have_their_gradients(integrator, sun, key):
 
 @pytest.mark.filterwarnings("ignore:the 6x5x4-voxel medium")
 def test_what_several_media_do_not_take_is_refused_saying_what_is_supported():
-    """Still refused by mi.render before the forward render (a backward or a forward derivative to follow), the
-    message saying what several media take now (each medium's data, the TF's and Phong's arrays, reverse and
-    forward, physical absorption or a post- or pre-classified TF, unshaded or Phong): a pre-integrated TF, single
-    scattering (a sun, albedo 0.6), error_target. Before, the message said "in reverse mode" and "unshaded"."""
+    """Still refused by mi.render before the forward render (a backward or a forward derivative to follow), the message
+    saying what several media take now (each medium's data, the TF's and Phong's arrays, reverse and forward, physical
+    absorption or a post- or pre-classified TF, unshaded or Phong): a pre-integrated TF, error_target, and single
+    scattering's forward mode (a sun, albedo 0.6; its reverse mode since review188). Before, the message said "in
+    reverse mode" and "unshaded"."""
     for integ, kw, why in (({**TF, "order": "preintegrated"}, {}, "order='preintegrated'"),
-                           ({}, {"sun": True, "albedo": 0.6}, "scatters light"),
                            ({**TF, "error_target": 0.01}, {}, "error_target=0.01")):
         for forward in (False, True):
             said = _refusal(_scene(integ, **kw), [KEY["B"]], forward=forward)
             for what in (why, "reverse and forward", "Phong", "tf_points_color", "prbvolpath",
-                         "one medium may be the interior of several shapes"):
+                         "one medium may be the interior of several shapes", "single scattering"):
                 assert what in said, (what, said)
+    # single scattering (a sun, albedo 0.6): reverse mode since review188 (tests/test_review188.py), forward refused
+    said = _refusal(_scene({}, sun=True, albedo=0.6), [KEY["B"]], forward=True)
+    assert "scatter light" in said and "reverse mode (dr.backward)" in said, said
 
 
 def test_the_reverse_replay_of_the_tf_arrays_launches_the_same_kernels_at_four_times_the_steps():

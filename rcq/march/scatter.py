@@ -39,8 +39,9 @@ depths add, :math:`T_l = \prod_u T_u`, for volumes whose insides do not
 overlap; nested or overlapping media follow the same rule (the medium is the
 interior of the surface crossed last), as volpath's shadow rays and rcq's
 camera rays (:func:`rcq.march.extent.media_pieces`) do. Each volume's
-samples scatter with its own albedo and phase function (its own plan). No
-reverse mode: gradients with several volumes are refused.
+samples scatter with its own albedo and phase function (its own plan). Reverse
+mode (review188): each shadow ray's adjoint goes into the pieces of every asked
+medium it crosses; forward mode of several scattering media is refused.
 
 **The environment's term** (``constant``, ``envmap``) is the integral over
 the sphere; it is estimated by Monte Carlo with ``env_samples`` = K
@@ -381,6 +382,12 @@ def _media_frames(exit: MediaExit, ray):
     return frames
 
 
+#: reverse mode of the media's shadow walk (:func:`media_shadow_transmittance`): the adjoint into the pieces of every
+#: medium the shadow ray crosses (review188: several media's single scattering); False: the sample's own medium's
+#: pieces alone (the code before, where several media's scattering was refused)
+EVERY_PIECE = True
+
+
 @dr.syntax
 def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, weight=None, tangent=None):
     r"""The shadow transmittance from samples x of ``exit.grids[exit.index]`` along unit w up to
@@ -398,8 +405,10 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
     :math:`T = \prod_v T_v`, each over its own inside. Nested or overlapping
     shapes need no rule of their own: the medium is the interior of the
     surface crossed last, as in volpath. ``weight`` (reverse mode), ``tangent`` (forward mode): as for
-    :func:`shadow_transmittance`, of the pieces in ``exit.grids[exit.index]`` (the gradient plan's grid,
-    :func:`make_shadow`; the other media's pieces hold no derivative). ``exit.exact``: the hits taken again in
+    :func:`shadow_transmittance`; forward mode of the pieces in ``exit.grids[exit.index]`` (the gradient plan's
+    grid, :func:`make_shadow`; the other media's pieces hold no derivative), reverse mode of every attached grid's
+    pieces (:data:`EVERY_PIECE`, review188: several media's gradient plans give the walk every volume's attached
+    grid). ``exit.exact``: the hits taken again in
     float64 and the next ray spawned off them as the camera rays' walk does (:func:`rcq.march.extent._exact`;
     review152: Mitsuba's spawn offset, 0.089 at 1e3, moved a shadow ray's re-entry into a second ball of the medium
     and left its transmittance 0.42 off)."""
@@ -437,8 +446,10 @@ def media_shadow_transmittance(exit: MediaExit, x, w, t_max, refiners=_AUTO, wei
             p0 = dr.maximum(t_begin, Ft(dr.maximum(box_in, 0.0)))
             p1 = dr.minimum(t_end, Ft(box_out))
             own = v == index
+            # (reverse mode: every volume's pieces given the weight, tau being their sum; only an attached
+            # lookup, an asked medium's in a gradient plan, takes it: review188)
             depth = _piece_depth(lookup, a, b, mi.Float(p0), mi.Float(p1), dt, sigma_scale,
-                                 ends & (medium == v) & (p1 > p0), weight if own else None,
+                                 ends & (medium == v) & (p1 > p0), weight if own or EVERY_PIECE else None,
                                  tangent if own else None)
             if tangent is not None and not own:
                 depth = (depth, mi.Float(0.0))
