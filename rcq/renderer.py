@@ -1487,7 +1487,7 @@ class VolumeRenderer:
                     f"whose media scatter light (single scattering: {', '.join(map(repr, scattering))}) is not "
                     f"supported (gradients enabled on {', '.join(self._media_input_names(grids, inputs))}): take "
                     "the reverse mode (dr.backward), which differentiates each medium's sigma_t.data there "
-                    "(review188), or render one medium per scene")
+                    "(review188); " + _SEVERAL_VOLUMES_HINT)
             return plans
         if len(grids) > 1:
             raise OptionError(

@@ -263,14 +263,20 @@ def test_several_volumes_say_what_is_supported_and_what_to_do(key):
     raycast does differentiate nor what a scene of its own leaves out. Now the OptionError names the parameter and
     both volumes, says that one medium (in one shape or several, review167) is differentiated (its sigma_t.data,
     albedo.data or albedo.value.value, the TF and Phong arrays), and what to do: one medium per scene (losing what
-    the others shadow or scatter), one gridvolume, or Mitsuba's prbvolpath; or disable the gradients."""
+    the others shadow or scatter), one gridvolume, or Mitsuba's prbvolpath; or disable the gradients. (Since
+    review188 the sigma_t.data of several scattering media is differentiated in reverse mode: its forward mode,
+    dr.forward_to, is refused so.)"""
     scene = _two_volumes(0.6)
     params = mi.traverse(scene)
     dr.enable_grad(params[key])
     params.update()
-    with pytest.raises(RuntimeError) as info:
-        mi.render(scene, params, spp=2, seed=SEED)
-    cause = info.value.__cause__
+    with pytest.raises(Exception) as info:  # (mi.render's RuntimeError, its cause the OptionError; or dr.forward_to's)
+        img = mi.render(scene, params, spp=2, seed=SEED)
+        if key == SIGMA:
+            dr.forward_to(img)
+    cause = info.value
+    while cause.__cause__ is not None:
+        cause = cause.__cause__
     assert isinstance(cause, OptionError), info.value
     said = str(cause)
     assert "several volumes" in said and repr(key.rsplit(".interior_medium.", 1)[1]) in said, said
