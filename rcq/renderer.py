@@ -26,7 +26,9 @@ replayed as that volume's intervals (:func:`rcq.march.march.march`; its shadow w
 pieces in it); several media take each medium's ``sigma_t.data`` in reverse mode
 (:meth:`VolumeRenderer._media_backward`: the primal march and its replay by ``march_volumes``), and since
 review181 the integrator's TF arrays and Phong coefficients too, with Phong shading, and forward mode (the
-gradient plan one plan per volume, marched by ``march_volumes`` with the tangents).
+gradient plan one plan per volume, marched by ``march_volumes`` with the tangents); since review188, in reverse
+mode, physical single scattering of several media (each volume's gradient plan scatters, its shadow rays walked
+through every volume's attached grid: :meth:`VolumeRenderer._attached_scattering`).
 """
 
 from __future__ import annotations
