@@ -11,7 +11,7 @@ peak resident memory after the forward renders alone and after the gradients (``
 arrays live in it).
 
     python benchmarks/grad_cost_preintegrated.py [--res 256] [--repeats 5]
-        [--adjoint reverse|pieces|lanes|both|M1,M2,...] [--json results-grad-cost-pre.json]
+        [--adjoint reverse|pieces|lanes|shared|both|M1,M2,...] [--json results-grad-cost-pre.json]
 
 ``--adjoint`` names the table adjoints (``tf_adjoint``'s ``method``) to alternate in each child: ``both`` is
 ``pieces,lanes`` (review171's comparison), a comma list any of them (review175: ``reverse,pieces``).
@@ -65,7 +65,7 @@ def _modes(adjoint: str) -> list:
 
 
 #: tf_adjoint's methods
-METHODS = ("reverse", "pieces", "lanes")
+METHODS = ("reverse", "pieces", "lanes", "shared")
 
 
 def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:

@@ -229,8 +229,9 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
 
     ``method``: ``"lanes"`` (the above, review159's: the reference), ``"pieces"`` (one lane per entry used, its
     pieces' derivatives carried in reverse, :func:`_tf_adjoint_pieces`, review171) or ``"reverse"`` (those pieces
-    less the ones of width 0, the opacities' share by one reverse pass per piece, review175); None:
-    :data:`TF_ADJOINT`."""
+    less the ones of width 0, the opacities' share by one reverse pass per piece, review175) or ``"shared"`` (those
+    pieces where they lie in a whole TF interval of the entry summed onto the interval's composite, each carried
+    once per (diagonal, interval), :func:`_tf_adjoint_shared`, review185); None: :data:`TF_ADJOINT`."""
     from rcq.optics.transfer import LinearTF
 
     if type(tf) is not LinearTF:
@@ -245,8 +246,13 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     if ent.size == 0:
         return grad_c, grad_a
     method = TF_ADJOINT if method is None else method
-    if method not in ("lanes", "pieces", "reverse"):
-        raise ValueError(f"tf_adjoint: method must be 'lanes', 'pieces' or 'reverse' (got {method!r})")
+    if method not in ("lanes", "pieces", "reverse", "shared"):
+        raise ValueError(f"tf_adjoint: method must be 'lanes', 'pieces' or 'reverse' (the default) or 'shared' "
+                         f"(got {method!r})")
+    if method == "shared":
+        col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
+        alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
+        return _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes)
     if method in ("pieces", "reverse"):
         col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
         alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
@@ -476,7 +482,6 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
     carried to the points, scatter-added into ``grad_c`` (3 K, channel-major) and ``grad_a`` (K). ``reverse``
     (review175): the walk skips the pieces of width 0 (:func:`_walk_pieces`' ``skip``; ``counts`` must be its
     counts) and the opacities' share is one reverse pass (:func:`_reverse_opacities`)."""
-    K = tf.points.shape[0]
     total = int(counts.sum())
     idx = mi.UInt32(ent.astype(np.uint32))
     offsets = mi.UInt32((np.cumsum(counts) - counts).astype(np.uint32))
@@ -505,7 +510,15 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
         made_here = dr.arange(mi.UInt32, total) - dr.gather(mi.UInt32, offsets, lane) < dr.gather(mi.UInt32, made, lane)
         coef_tau = dr.select(made_here, coef_tau, 0.0)
     _, s_f, s_b = _entries(lo, hi, n, "tf", dr.gather(mi.UInt32, idx, lane))
-    d = s_b - s_f
+    _carry_pieces(tf, length_over_h, substeps, u, u_next, q, T, g_l, coef_tau, s_f, s_b - s_f, C0, A0, grad_c,
+                  grad_a, reverse)
+
+
+def _carry_pieces(tf, length_over_h, substeps, u, u_next, q, T, g_l, coef_tau, s_f, d, C0, A0, grad_c, grad_a,
+                  reverse):
+    """:func:`_pieces_block`'s flat pass: the pieces [u, u_next] (of interval q, values ``s_f + u d``) whose loss
+    part is ``T g_l . P + coef_tau dtau`` carried to the points, scatter-added into ``grad_c``, ``grad_a``."""
+    K = tf.points.shape[0]
     _, OPQ, _ = _piece_constants(tf, length_over_h, substeps)
     opq = dr.gather(mi.Bool, OPQ, q)
     lam = dr.opaque(mi.Float, length_over_h)
@@ -578,6 +591,337 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
         val = a_T * dr.dot(a_g, mi.Color3f(*gp)) + dr.select(a_coef != 0.0, a_coef * gdt, 0.0)
         dr.scatter_add(grad_a, mi.Float64(val), P, True if valid is None else valid)
         dr.eval(grad_a)
+
+
+def _composite_lanes(tf, lo, hi, n, k):
+    """``(s0, d, q, u_end)`` of the (diagonal, interval) lanes ``k`` of :func:`_interval_composites` (its own
+    arithmetic): the interval's first value in ray order, the value step, the interval and its span in u (0 where
+    no entry crosses it whole)."""
+    x = tf.points[:, 0].astype(np.float32)
+    K = len(x)
+    X = mi.Float(x)
+    m = mi.Int32(k // (K + 1)) - (n - 1)
+    q = k % (K + 1)
+    step = dr.opaque(mi.Float, (hi - lo) / max(n - 1, 1))
+    d = mi.Float(m) * step
+    rising = m > 0
+    inner = (q >= 1) & (q <= K - 1) & (m != 0)
+    xa = dr.gather(mi.Float, X, dr.select(inner, q - 1, 0))
+    xb = dr.gather(mi.Float, X, dr.select(inner, q, 0))
+    s0 = dr.select(rising, xa, xb)
+    span = dr.select(inner, (dr.select(rising, xb, xa) - s0) / dr.select(inner, d, 1.0), 0.0)
+    return s0, d, q, dr.select(inner & (span <= 1.0 + 1e-3), span, 0.0)
+
+
+@dr.syntax
+def _walk_composites(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, offset=None, rec=None):
+    """``(C, count)``: :func:`_interval_composites`' loop for its lanes ``k`` (review185), each piece by the
+    adjoint's arithmetic (:func:`_piece_terms`, the unclipped interpolants) and, with ``rec`` and ``offset``,
+    recorded as :func:`_walk_pieces` records (u, u_next, q, T before, C after, lane). Without ``rec`` the count
+    is a bound (the cuts alone: the loop's widening past :data:`DEPTH_DONE` only merges pieces)."""
+    s0, d, q, u_end = _composite_lanes(tf, lo, hi, n, k)
+    X, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
+    lam = dr.opaque(mi.Float, length_over_h)
+    width_e = dr.width(k)
+    wq0 = dr.gather(mi.Float, WQ, q)
+    opq = dr.gather(mi.Bool, OPQ, q)
+    u = dr.zeros(mi.Float, width_e)
+    tau = dr.zeros(mi.Float, width_e)
+    T = dr.full(mi.Float, 1.0, width_e)
+    C = dr.zeros(mi.Color3f, width_e)
+    count = dr.zeros(mi.UInt32, width_e)
+    lane = dr.arange(mi.UInt32, width_e)
+    recording = rec is not None
+    lookup = tf.lookup_arrays
+    while u < u_end:
+        if dr.hint(recording, mode="scalar"):
+            wq = dr.select(tau > DEPTH_DONE, 2.0, wq0)
+        else:
+            wq = wq0
+        u_next = dr.minimum(u + wq, u_end)
+        if dr.hint(recording, mode="scalar"):
+            rc1, ra1 = lookup(dr.fma(dr.fma(0.25, u_next - u, u), d, s0), C0, A0)[3:]
+            rc3, ra3 = lookup(dr.fma(dr.fma(0.75, u_next - u, u), d, s0), C0, A0)[3:]
+            c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
+            c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+            P, dtau, ex = _piece_terms(ra1, ra3, c_a, c_b, d, u_next - u, lam, opq)[:3]
+            T_before = mi.Float(T)
+            C += T * P
+            T *= ex
+            tau += dtau
+            at = offset + count
+            for buf, val in zip(rec, (u, u_next, mi.Float(q), T_before, C[0], C[1], C[2], mi.Float(lane)),
+                                strict=True):
+                dr.scatter(buf, val, at)
+        count += 1
+        u = u_next
+    return C, count
+
+
+#: :func:`_walk_shared`'s k_first of an entry that crosses no interval whole
+NO_LANE = 0xFFFFFFFF
+
+
+@dr.syntax
+def _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq, good, offset=None, rec=None,
+                 gC=None, acc=None):
+    """``(C, tau, count, k_first, k_last)``: :func:`_build_table_shared`'s three phases for the entries ``idx``
+    (review185), the pieces of phases 0 and 2 by the adjoint's arithmetic (:func:`_walk_pieces`' with ``skip``),
+    each whole interval from the composites ``Cq``, ``Eq``, ``Tq`` where ``good`` (:func:`_composites_finite`; a
+    whole interval whose composite is not ends phase 1: the rest are pieces). With ``rec``, each piece recorded as
+    :func:`_walk_pieces` records it; ``count``: the pieces; ``k_first``, ``k_last``: the composite lanes of the
+    entry's first and last whole intervals (consecutive in its diagonal's row, falling: from the right; k_first
+    :data:`NO_LANE` where none).
+    With ``acc`` (4 ``mi.Float64``, per composite lane) and ``gC`` (per lane), each whole interval scatter-adds
+    :math:`T_q g_C` into ``acc[0:3]`` and :math:`g_C\\cdot C_{\\le q}` into ``acc[3]``. Without ``rec`` the pieces
+    are not evaluated and ``count`` is a bound (the cuts alone, as :func:`_piece_bound`)."""
+    s_f, s_b = _entries(lo, hi, n, "tf", idx)[1:]
+    width_e = dr.width(idx)
+    d = s_b - s_f
+    X, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
+    K = int(tf.points.shape[0])
+    lam = dr.opaque(mi.Float, length_over_h)
+    first, end = _substeps_to_take(tf, s_f, s_b, substeps)
+    u = mi.Float(first) * (1.0 / substeps)
+    u_end = mi.Float(end) * (1.0 / substeps)
+    rising = d > 0.0
+    ib = dr.select(d == 0.0, mi.UInt32(K), _breaks_behind(X, K, s_f, d, rising, u))
+    row = mi.UInt32(mi.Int32(idx % n) - mi.Int32(idx // n) + (n - 1)) * (K + 1)
+    tau = dr.zeros(mi.Float, width_e)
+    T = dr.full(mi.Float, 1.0, width_e)
+    C = dr.zeros(mi.Color3f, width_e)
+    count = dr.zeros(mi.UInt32, width_e)
+    k_first = dr.full(mi.UInt32, NO_LANE, width_e)
+    k_last = dr.zeros(mi.UInt32, width_e)
+    lane = dr.arange(mi.UInt32, width_e)
+    recording = rec is not None
+    lookup = tf.lookup_arrays
+    phase = mi.UInt32(0)  # 0: up to the first whole interval; 1: whole intervals; 2: the rest
+    while (u < u_end) & (phase != 1):
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
+        q = dr.select(rising, ib, K - ib)
+        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
+        u_next = _piece_end(u, u + wq, u_brk, u_end)
+        if dr.hint(recording, mode="scalar"):
+            rc1, ra1 = lookup(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f), C0, A0)[3:]
+            rc3, ra3 = lookup(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f), C0, A0)[3:]
+            c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
+            c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+            P, dtau, ex = _piece_terms(ra1, ra3, c_a, c_b, d, u_next - u, lam, dr.gather(mi.Bool, OPQ, q))[:3]
+            T_before = mi.Float(T)
+            C += T * P
+            T *= ex
+            tau += dtau
+            at = offset + count
+            for buf, val in zip(rec, (u, u_next, mi.Float(q), T_before, C[0], C[1], C[2], mi.Float(lane)),
+                                strict=True):
+                dr.scatter(buf, val, at)
+        count += 1
+        passed = u_brk <= u_next
+        ib = dr.select(passed, ib + 1, ib)
+        u = u_next
+        xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        whole = (phase == 0) & passed & (ib < K) & (d != 0.0) & ((xb2 - s_f) / d <= u_end)
+        whole &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), whole)
+        phase = dr.select(whole, mi.UInt32(1), phase)
+        k_first = dr.select(whole, row + dr.select(rising, ib, K - ib), k_first)
+    while phase == 1:
+        q = dr.select(rising, ib, K - ib)
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib))
+        kq = row + q
+        if dr.hint(recording, mode="scalar"):
+            T_before = mi.Float(T)
+            C += T * dr.gather(mi.Color3f, Cq, kq)
+            tau += dr.gather(mi.Float, Tq, kq)
+            T *= dr.gather(mi.Float, Eq, kq)
+            for ch in range(3):
+                dr.scatter_add(acc[ch], mi.Float64(T_before * gC[ch]), kq)
+            dr.scatter_add(acc[3], mi.Float64(dr.dot(gC, C)), kq)
+        k_last = kq
+        u = (xb - s_f) / d
+        ib += 1
+        xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        go = (ib < K) & ((xb2 - s_f) / d <= u_end)
+        go &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), go)
+        phase = dr.select(go, mi.UInt32(1), mi.UInt32(2))
+    while u < u_end:
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
+        q = dr.select(rising, ib, K - ib)
+        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
+        u_next = _piece_end(u, u + wq, u_brk, u_end)
+        if dr.hint(recording, mode="scalar"):
+            rc1, ra1 = lookup(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f), C0, A0)[3:]
+            rc3, ra3 = lookup(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f), C0, A0)[3:]
+            c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
+            c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+            P, dtau, ex = _piece_terms(ra1, ra3, c_a, c_b, d, u_next - u, lam, dr.gather(mi.Bool, OPQ, q))[:3]
+            T_before = mi.Float(T)
+            C += T * P
+            T *= ex
+            tau += dtau
+            at = offset + count
+            for buf, val in zip(rec, (u, u_next, mi.Float(q), T_before, C[0], C[1], C[2], mi.Float(lane)),
+                                strict=True):
+                dr.scatter(buf, val, at)
+        count += 1
+        ib = dr.select(u_brk <= u_next, ib + 1, ib)
+        u = u_next
+    return C, mi.Float(dr.minimum(tau, 1e30)), count, k_first, k_last
+
+
+def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes):
+    r""":func:`tf_adjoint` with ``method="shared"`` (review185): review175's per-piece reverse pass on each entry's
+    partial pieces (before its first and from its last whole TF interval, :func:`_walk_shared`), and each whole
+    interval's share summed onto its (diagonal, interval) composite (:func:`_interval_composites`: the same pieces
+    for every entry of the diagonal that crosses the interval whole). With the entry's loss :math:`g_C\cdot C +
+    g_\tau\tau` (g_tau as :func:`_pieces_block`'s, :math:`g_\alpha e^{-\tau}` included), an interval q entered at
+    transmittance :math:`T_q`, left with the entry's colour :math:`C_{\le q}`, and its sub-piece j (local
+    transmittance :math:`t_j`, local colour :math:`c_{\le j}` after it, the interval's :math:`c_q`): the colour
+    after piece j is :math:`C_{\le q} - T_q(c_q - c_{\le j})`, so the loss's part by piece j is
+    :math:`T_q g_C\cdot t_j\,\partial P_j + \big(g_\tau - g_C\cdot(C - C_{\le q}) - T_q g_C\cdot(c_q -
+    c_{\le j})\big)\,\partial\Delta\tau_j`, linear in the entry's adjoint: summed over the entries,
+    :math:`A = \sum T_q g_C` and :math:`B = \sum g_\tau - g_C\cdot(C - C_{\le q})` make it
+    :func:`_pieces_block`'s lane with g_C = A, g_tau = B, C_tot = c_q, carried by one reverse pass per composite
+    piece (:func:`_carry_pieces`). B's :math:`g_\tau - g_C\cdot C` part is the entry's alone, added over its
+    consecutive whole intervals by a difference array and a prefix sum."""
+    K = tf.points.shape[0]
+    grad_c = dr.zeros(mi.Float64, 3 * K)
+    grad_a = dr.zeros(mi.Float64, K)
+    C0, A0 = mi.Color3f(*col.T), mi.Float(alp)
+    with dr.suspend_grad():
+        Cq, Eq, Tq = _interval_composites(tf, lo, hi, n, length_over_h, substeps)
+        good = _composites_finite(tf, lo, hi, n, length_over_h, substeps, C0, A0)
+        dr.eval(Cq, Eq, Tq, good)
+    lanes_c = (2 * n - 1) * (K + 1)
+    acc = [dr.zeros(mi.Float64, lanes_c) for _ in range(4)]  # A (3) and sum g_C . C_after, per composite lane
+    diff = dr.zeros(mi.Float64, lanes_c + 1)  # B's per-entry part, as a difference array
+    counts = np.zeros(ent.size, np.int64)
+    for start in range(0, ent.size, int(lanes)):
+        block = mi.UInt32(ent[start:start + int(lanes)].astype(np.uint32))
+        with dr.suspend_grad():
+            cnt = _walk_shared(tf, lo, hi, n, length_over_h, substeps, block, C0, A0, Cq, Eq, Tq, good)[2]
+        counts[start:start + int(lanes)] = np.array(cnt).astype(np.int64)
+    start = 0
+    while start < ent.size:
+        csum = np.cumsum(counts[start:start + int(lanes)])
+        stop = start + max(1, int(np.searchsorted(csum, PIECES_AT_ONCE, "right")))
+        _shared_block(tf, lo, hi, n, length_over_h, substeps, ent[start:stop], counts[start:stop], G, Gt, C0, A0,
+                      Cq, Eq, Tq, good, acc, diff, grad_c, grad_a)
+        start = stop
+    B_np = np.array(acc[3], np.float64) + np.cumsum(np.array(diff, np.float64))[:lanes_c]
+    # the composite lanes some entry crossed whole
+    with dr.suspend_grad():
+        used = (acc[0] != 0.0) | (acc[1] != 0.0) | (acc[2] != 0.0) | mi.Bool((B_np != 0.0).tolist())
+        kk = dr.compress(used)
+    if dr.width(kk) == 0:
+        return np.array(grad_c, np.float64).reshape(3, K).T, np.array(grad_a, np.float64)
+    with dr.suspend_grad():
+        _, cnt = _walk_composites(tf, lo, hi, n, length_over_h, substeps, kk, C0, A0)
+    cnt = np.array(cnt).astype(np.int64)
+    offsets = mi.UInt32((np.cumsum(cnt) - cnt).astype(np.uint32))
+    total = int(cnt.sum())
+    rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
+    rec[7] = mi.Float(np.repeat(np.arange(cnt.size, dtype=np.float32), cnt))
+    with dr.suspend_grad():
+        C_q, made = _walk_composites(tf, lo, hi, n, length_over_h, substeps, kk, C0, A0, offsets, rec)
+        dr.eval(C_q, made, rec)
+    if total:
+        lane = mi.UInt32(rec[7])
+        A = mi.Color3f(*[mi.Float(dr.gather(mi.Float64, acc[ch], kk)) for ch in range(3)])
+        B = dr.gather(mi.Float, mi.Float(B_np.astype(np.float32)), kk)
+        g_l = dr.gather(mi.Color3f, A, lane)
+        coef_tau = dr.gather(mi.Float, B, lane) - dr.dot(g_l, dr.gather(mi.Color3f, C_q, lane)
+                                                        - mi.Color3f(rec[4], rec[5], rec[6]))
+        made_here = dr.arange(mi.UInt32, total) - dr.gather(mi.UInt32, offsets, lane) < dr.gather(mi.UInt32, made,
+                                                                                                   lane)
+        coef_tau = dr.select(made_here, coef_tau, 0.0)
+        s0, d = _composite_lanes(tf, lo, hi, n, dr.gather(mi.UInt32, kk, lane))[:2]
+        _carry_pieces(tf, length_over_h, substeps, rec[0], rec[1], mi.UInt32(rec[2]), rec[3], g_l, coef_tau, s0,
+                      d, C0, A0, grad_c, grad_a, True)
+    return np.array(grad_c, np.float64).reshape(3, K).T, np.array(grad_a, np.float64)
+
+
+def _composites_finite(tf, lo, hi, n, length_over_h, substeps, C0, A0):
+    """``mi.Bool`` per lane of :func:`_interval_composites`: whether every piece of that (diagonal, interval) has a
+    finite reverse pass (:func:`_reverse_opacities`' criterion, with unit weights: each partial finite). Summing
+    entries' adjoints onto a composite is exact only there: elsewhere (a piece at an opacity of 1) review175's drop
+    of what is not finite is per entry's piece, not linear in the entries' adjoints, so those entries walk the
+    interval's pieces themselves (:func:`_walk_shared`)."""
+    K = tf.points.shape[0]
+    lanes_c = (2 * n - 1) * (K + 1)
+    k = dr.arange(mi.UInt32, lanes_c)
+    good = dr.full(mi.Bool, True, lanes_c)
+    _, cnt = _walk_composites(tf, lo, hi, n, length_over_h, substeps, k, C0, A0)
+    cnt = np.array(cnt).astype(np.int64)
+    total = int(cnt.sum())
+    if total == 0:
+        return good
+    offsets = mi.UInt32((np.cumsum(cnt) - cnt).astype(np.uint32))
+    rec = [dr.zeros(mi.Float, total) for _ in range(8)]
+    rec[7] = mi.Float(np.repeat(np.arange(cnt.size, dtype=np.float32), cnt))
+    with dr.suspend_grad():
+        _walk_composites(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, offsets, rec)
+        dr.eval(rec)
+    lane = mi.UInt32(rec[7])
+    s0, d = _composite_lanes(tf, lo, hi, n, lane)[:2]
+    u, u_next, q = rec[0], rec[1], mi.UInt32(rec[2])
+    _, OPQ, _ = _piece_constants(tf, length_over_h, substeps)
+    lam = dr.opaque(mi.Float, length_over_h)
+    width = u_next - u
+    with dr.suspend_grad():
+        rc1, ra1 = tf.lookup_arrays(dr.fma(dr.fma(0.25, width, u), d, s0), C0, A0)[3:]
+        rc3, ra3 = tf.lookup_arrays(dr.fma(dr.fma(0.75, width, u), d, s0), C0, A0)[3:]
+        c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
+        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+    with dr.resume_grad():
+        r1, r3 = mi.Float(dr.detach(ra1)), mi.Float(dr.detach(ra3))
+        dr.enable_grad(r1, r3)
+        P, dtau = _piece_terms(r1, r3, c_a, c_b, d, width, lam, dr.gather(mi.Bool, OPQ, q))[:2]
+        dr.backward_from(P[0] + P[1] + P[2] + dtau, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+        g1, g3 = dr.grad(r1), dr.grad(r3)
+    dr.scatter(good, False, lane, ~(dr.isfinite(g1) & dr.isfinite(g3)))
+    dr.eval(good)
+    return good
+
+
+def _shared_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0, A0, Cq, Eq, Tq, good, acc, diff,
+                  grad_c, grad_a):
+    """:func:`_tf_adjoint_shared` for the entries ``ent`` (``counts``: :func:`_walk_shared`'s bounds): their partial
+    pieces carried to the points, their whole intervals' shares scatter-added into ``acc`` and ``diff``."""
+    total = int(counts.sum())
+    idx = mi.UInt32(ent.astype(np.uint32))
+    offsets = mi.UInt32((np.cumsum(counts) - counts).astype(np.uint32))
+    rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
+    rec[7] = mi.Float(np.repeat(np.arange(ent.size, dtype=np.float32), counts))
+    Ge = G[ent]
+    gC = mi.Color3f(*[mi.Float(Ge[:, ch].astype(np.float32)) for ch in range(3)])
+    with dr.suspend_grad():
+        C_tot, tau_tot, made, k_first, k_last = _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0,
+                                                             Cq, Eq, Tq, good, offsets, rec, gC, acc)
+        dr.eval(C_tot, tau_tot, made, k_first, k_last, rec, acc)
+    open_ = tau_tot < 1e30
+    g_tau = dr.select(open_, mi.Float(Ge[:, 3].astype(np.float32)) * dr.exp(-tau_tot), 0.0)
+    if Gt is not None:
+        g_tau += dr.select(open_, mi.Float(Gt[ent].astype(np.float32)), 0.0)
+    with dr.suspend_grad():
+        has = k_first != NO_LANE
+        x = mi.Float64(g_tau - dr.dot(gC, C_tot))
+        dr.scatter_add(diff, x, dr.minimum(k_first, k_last), has)
+        dr.scatter_add(diff, -x, dr.maximum(k_first, k_last) + 1, has)
+        dr.eval(diff)
+        if total == 0:
+            return
+        lane = mi.UInt32(rec[7])
+        made_here = dr.arange(mi.UInt32, total) - dr.gather(mi.UInt32, offsets, lane) < dr.gather(mi.UInt32, made, lane)
+        g_l = dr.gather(mi.Color3f, gC, lane)
+        T, C_after = rec[3], mi.Color3f(rec[4], rec[5], rec[6])
+        later = dr.gather(mi.Float, g_tau, lane) - dr.dot(g_l, dr.gather(mi.Color3f, C_tot, lane) - C_after)
+        coef_tau = dr.select(made_here, later, 0.0)
+        _, s_f, s_b = _entries(lo, hi, n, "tf", dr.gather(mi.UInt32, idx, lane))
+    _carry_pieces(tf, length_over_h, substeps, rec[0], rec[1], mi.UInt32(rec[2]), T, g_l, coef_tau, s_f, s_b - s_f,
+                  C0, A0, grad_c, grad_a, True)
 
 
 def _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau, at1, at3, grad_a,
