@@ -293,7 +293,9 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
 #: Which :func:`tf_adjoint` carries the table's adjoint to the TF's points: ``"reverse"`` (review175: review171's
 #: pieces less those of width 0, counted without evaluating them, the opacities' share by one reverse pass per
 #: piece), ``"pieces"`` (one lane per entry used, :func:`_tf_adjoint_pieces`, review171) or ``"lanes"``
-#: (review159's, one lane per (entry, point), :func:`tf_adjoint`'s own body: the reference)
+#: (review159's, one lane per (entry, point), :func:`tf_adjoint`'s own body: the reference); ``"shared"`` (review185,
+#: :func:`_tf_adjoint_shared`: whole intervals once per (diagonal, interval)) is not the default: 0.79 and 0.88 of
+#: reverse's time with the MNI scan's 64-point TF, 3.8 and 1.6 times it with its 7-point one (BENCHMARKS.md review185)
 TF_ADJOINT = "reverse"
 #: The most pieces :func:`_tf_adjoint_pieces` records at once (8 floats each)
 PIECES_AT_ONCE = 1 << 22
