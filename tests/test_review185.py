@@ -9,8 +9,9 @@ build shares them, ``_interval_composites``), and the loss's part by each of the
 (``_tf_adjoint_shared``'s docstring derives it): so ``method="shared"`` sums the entries' adjoints onto the
 (diagonal, interval) composites (A = sum T_q g_C, B = sum g_tau - g_C . (C - C_after q)) and carries the 30 k
 composite pieces once, the entries' 537 k partial pieces as review175 did. Measured (BENCHMARKS.md review185,
-alternated in one process): the 64-point TF's tf_adjoint 0.639 s against reverse's 0.812 s, the 7-point TF's
-0.136 s against 0.036 s (almost no entry crosses a whole interval there), so the default stays ``"reverse"``.
+alternated in one process, two runs): the 64-point TF's tf_adjoint 0.639 and 0.515 s against reverse's 0.812 and
+0.583 s, the 7-point TF's 0.136 and 0.087 s against 0.036 and 0.054 s (almost no entry crosses a whole interval
+there), so the default stays ``"reverse"``.
 
 The bound against review175's reverse (and review159's lanes, the reference): the same pieces' derivatives, of
 the same float32 primal but for the composite pieces' values, taken from the interval's first break
