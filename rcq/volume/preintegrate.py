@@ -729,26 +729,10 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     width_e = dr.width(idx)
     d = s_b - s_f
     classify = tf.eval if classify is None else classify
-    x = tf.points[:, 0].astype(np.float32)
-    K = len(x)
-    X = _const(x, wrt)
-    # the largest extinction on each interval q of the sorted breaks (q = 0: below the first, K: above the last)
-    a_pts = np.clip(tf.points[:, 4], 0.0, 1.0)
-    a_max = np.maximum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
-    with np.errstate(divide="ignore"):
-        kappa = np.where(a_max >= 1.0, np.inf, -np.log1p(-a_max))
-    # the intervals opaque throughout (both bounding points' opacity 1; beyond the ends, the end point's): only
-    # there is a piece's depth infinite. Elsewhere a piece whose two quarter points both read opacity 1 lies
-    # within float32's rounding of an isolated control point of opacity 1 (a sliver between a uniform cut and
-    # the break, an ulp wide): its depth is its width times a finite mean (review103: the sliver's infinite
-    # depth made every entry whose values cross such a point opaque, 1 against the exact 4e-4 at a step of
-    # 3.9e-4 opacity units)
-    a_min = np.minimum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
-    OPQ = mi.Bool((a_min >= 1.0).tolist())
-    lam = dr.opaque(mi.Float, length_over_h)
-    # the widest sub-piece on each interval: PIECE_DEPTH / (lam kappa), at least 1/M (an opaque interval: 1/M)
-    width_q = np.where(kappa > 0.0, PIECE_DEPTH / (float(length_over_h) * np.where(kappa > 0, kappa, 1.0)), 1.0)
-    WQ = _const(np.clip(np.nan_to_num(width_q, nan=1.0 / substeps), 1.0 / substeps, 1.0).astype(np.float32), wrt)
+    K = len(tf.points)
+    # the breaks, the intervals opaque throughout, the widest sub-piece on each interval, the step length
+    lin = _linear_constants(tf, length_over_h, substeps, wrt)
+    X = lin[0]
     first, end = _substeps_to_take(tf, s_f, s_b, substeps)
     u = mi.Float(first) * (1.0 / substeps)
     u_end = mi.Float(end) * (1.0 / substeps)
@@ -759,36 +743,10 @@ def _build_table_linear(tf, lo: float, hi: float, n: int, length_over_h: float, 
     T = dr.full(mi.Float, 1.0, width_e)
     C = dr.zeros(mi.Color3f, width_e)
     # (clip_colour False: a colour that is a derivative, tf_tangents, whose build is linear in it)
-    clip_c = (lambda c: dr.clip(c, 0.0, 1.0)) if clip_colour else (lambda c: c)  # noqa: E731
-    clip_a = clip01 if tie_inside else (lambda a: dr.clip(a, 0.0, 1.0))  # noqa: E731
+    clip_c = _clip_unit if clip_colour else (lambda c: c)  # noqa: E731
+    clip_a = clip01 if tie_inside else _clip_unit
     while u < u_end:
-        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
-        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
-        q = dr.select(rising, ib, K - ib)  # the interval of [u, u_brk]
-        # a constant entry is one piece (w_a + w_b = 1 - e^-x exactly, whatever S), as is every piece past
-        # DEPTH_DONE
-        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
-        u_next = _piece_end(u, u + wq, u_brk, u_end)
-        c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
-        c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
-        c_a, c_b = clip_c(1.5 * c1 - 0.5 * c3), clip_c(1.5 * c3 - 0.5 * c1)
-        a_a, a_b = clip_a(1.5 * a1 - 0.5 * a3), clip_a(1.5 * a3 - 0.5 * a1)
-        # a constant entry's opacity as the TF gives it (1.5 a - 0.5 a rounds: 1 - alpha, all that counts
-        # near 1, moved by an ulp of alpha)
-        a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
-        width = u_next - u
-        mean = _mean_neg_log1m(a_a, a_b, clip_a)
-        # a sliver at an isolated opacity-1 point (see OPQ): at most the mean of -ln w over w from 0 to
-        # float32's 2^-24, 1 + 24 ln 2. Not a constant entry (d = 0: one piece, whose opacity is the TF's at
-        # its value, and q no interval of its)
-        mean = dr.select((mean == dr.inf) & (d != 0.0) & ~dr.gather(mi.Bool, OPQ, q), SLIVER_MEAN, mean)
-        dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
-        w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean, clip=clip_a)
-        C += T * (scale * (w_a * c_a + w_b * c_b))
-        T *= e
-        tau += dtau
-        ib = dr.select(u_brk <= u_next, ib + 1, ib)
-        u = u_next
+        u, ib, C, T, tau, _ = _linear_piece(classify, lin, s_f, d, rising, u_end, u, ib, C, T, tau, clip_c, clip_a)
     tau = mi.Float(dr.minimum(tau, 1e30))
     # by_lane (tf_tangents, tf_adjoint): lane k's (C, alpha), lane k entry idx[k]
     out = (C, one_minus_exp(tau)) if dr.hint(by_lane, mode="scalar") else _tensor(idx, n, C, one_minus_exp(tau))
@@ -812,9 +770,7 @@ def _interval_composites(tf, lo: float, hi: float, n: int, length_over_h: float,
     interval's span in u, :math:`(x_q - x_{q-1})/|d|`, is above 1 (no entry crosses it) on lanes left at (0, 1, 0),
     as are q = 0, q = K and m = 0. Past a local depth of :data:`DEPTH_DONE` the rest of the interval is one piece
     (the entry's build does so from its own depth, at least this one: colour weighted below e^-25)."""
-    x = tf.points[:, 0].astype(np.float32)
-    K = len(x)
-    X, OPQ, WQ, lam = _linear_constants(tf, length_over_h, substeps)
+    X, K, OPQ, WQ, lam = _linear_constants(tf, length_over_h, substeps)
     k = dr.arange(mi.UInt32, (2 * n - 1) * (K + 1))
     m = mi.Int32(k // (K + 1)) - (n - 1)
     q = k % (K + 1)
@@ -846,49 +802,91 @@ def _interval_composites(tf, lo: float, hi: float, n: int, length_over_h: float,
 
 
 def _linear_constants(tf, length_over_h, substeps, wrt=None):
-    """``(X, OPQ, WQ, lam)``: :func:`_build_table_linear`'s breaks, opaque intervals, widest sub-piece per interval
-    and step length (see there)."""
+    """``(X, K, OPQ, WQ, lam)``: the piece walk's constants (:func:`_linear_piece`): the breaks (the TF's points'
+    values, float32; an AD variable with ``wrt``, :func:`_const`) and their count, the intervals opaque throughout,
+    the widest sub-piece on each interval and the step length."""
     x = tf.points[:, 0].astype(np.float32)
     X = _const(x, wrt)
+    # the largest extinction on each interval q of the sorted breaks (q = 0: below the first, K: above the last)
     a_pts = np.clip(tf.points[:, 4], 0.0, 1.0)
     a_max = np.maximum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
     with np.errstate(divide="ignore"):
         kappa = np.where(a_max >= 1.0, np.inf, -np.log1p(-a_max))
+    # the intervals opaque throughout (both bounding points' opacity 1; beyond the ends, the end point's): only
+    # there is a piece's depth infinite. Elsewhere a piece whose two quarter points both read opacity 1 lies
+    # within float32's rounding of an isolated control point of opacity 1 (a sliver between a uniform cut and
+    # the break, an ulp wide): its depth is its width times a finite mean (review103: the sliver's infinite
+    # depth made every entry whose values cross such a point opaque, 1 against the exact 4e-4 at a step of
+    # 3.9e-4 opacity units)
     a_min = np.minimum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
     OPQ = mi.Bool((a_min >= 1.0).tolist())
     lam = dr.opaque(mi.Float, length_over_h)
+    # the widest sub-piece on each interval: PIECE_DEPTH / (lam kappa), at least 1/M (an opaque interval: 1/M)
     width_q = np.where(kappa > 0.0, PIECE_DEPTH / (float(length_over_h) * np.where(kappa > 0, kappa, 1.0)), 1.0)
     WQ = _const(np.clip(np.nan_to_num(width_q, nan=1.0 / substeps), 1.0 / substeps, 1.0).astype(np.float32), wrt)
-    return X, OPQ, WQ, lam
+    return X, len(x), OPQ, WQ, lam
 
 
-def _piece_terms_linear(classify, u, u_next, s_f, d, lam, opq):
-    """``(c, e, dtau)``: one piece [u, u_next] of :func:`_build_table_linear`'s plain build (d != 0): its colour
-    ``T``-free share (``C += T c``), transmittance and optical depth, by the same arithmetic."""
+def _clip_unit(a):
+    """``dr.clip(a, 0, 1)`` (the pieces' end colours and opacities where no other clip is asked for)."""
+    return dr.clip(a, 0.0, 1.0)
+
+
+def _piece_terms_linear(classify, u, u_next, s_f, d, lam, opq, clip_c=_clip_unit, clip_a=_clip_unit):
+    """``(c, e, dtau)``: one piece [u, u_next] of an entry from ``s_f`` by ``d`` (:func:`_build_table_linear`,
+    :func:`_build_table_shared`, :func:`_interval_composites`): its colour's share less the transmittance before it
+    (``C += T c``), its transmittance and optical depth. Its end values extrapolated from the TF at its quarter
+    points (``classify``), clipped by ``clip_c`` and ``clip_a`` (:func:`_build_table_linear`'s ``clip_colour`` and
+    ``tie_inside``); ``opq``: its interval is opaque throughout (:func:`_linear_constants`)."""
     c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
     c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
-    c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-    a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
+    c_a, c_b = clip_c(1.5 * c1 - 0.5 * c3), clip_c(1.5 * c3 - 0.5 * c1)
+    a_a, a_b = clip_a(1.5 * a1 - 0.5 * a3), clip_a(1.5 * a3 - 0.5 * a1)
+    # a constant entry's opacity as the TF gives it (1.5 a - 0.5 a rounds: 1 - alpha, all that counts near 1,
+    # moved by an ulp of alpha)
+    a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
     width = u_next - u
-    mean = _mean_neg_log1m(a_a, a_b)
-    mean = dr.select((mean == dr.inf) & ~opq, SLIVER_MEAN, mean)
+    mean = _mean_neg_log1m(a_a, a_b, clip_a)
+    # a sliver at an isolated opacity-1 point (see _linear_constants' OPQ): at most the mean of -ln w over w from 0
+    # to float32's 2^-24, 1 + 24 ln 2. Not a constant entry (d = 0: one piece, whose opacity is the TF's at its
+    # value, and q no interval of its)
+    mean = dr.select((mean == dr.inf) & (d != 0.0) & ~opq, SLIVER_MEAN, mean)
     dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
-    w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
+    w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean, clip=clip_a)
     return scale * (w_a * c_a + w_b * c_b), e, dtau
+
+
+def _linear_piece(classify, lin, s_f, d, rising, u_end, u, ib, C, T, tau, clip_c=_clip_unit, clip_a=_clip_unit):
+    """One step of the piece walk of :func:`_build_table_linear` and :func:`_build_table_shared` (their one loop
+    body): the piece from ``u`` to the least of the next sub-piece cut, the next break ``ib`` in ray order and the
+    entry's end ``u_end`` (:func:`_piece_end`), its terms (:func:`_piece_terms_linear`) added to the walk's ``C``,
+    ``T`` and ``tau``. ``lin``: :func:`_linear_constants`. Returns ``(u, ib, C, T, tau, passed)``, ``passed``
+    where the piece reached the break (ib moved on)."""
+    X, K, OPQ, WQ, lam = lin
+    xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+    u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
+    q = dr.select(rising, ib, K - ib)  # the interval of [u, u_brk]
+    # a constant entry is one piece (w_a + w_b = 1 - e^-x exactly, whatever S), as is every piece past DEPTH_DONE
+    wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
+    u_next = _piece_end(u, u + wq, u_brk, u_end)
+    c, e, dtau = _piece_terms_linear(classify, u, u_next, s_f, d, lam, dr.gather(mi.Bool, OPQ, q), clip_c, clip_a)
+    passed = u_brk <= u_next
+    return u_next, dr.select(passed, ib + 1, ib), C + T * c, T * e, tau + dtau, passed
 
 
 @dr.syntax
 def _build_table_shared(tf, lo: float, hi: float, n: int, length_over_h: float, substeps: int = 64):
     r""":func:`_build_table_linear`'s plain build (``wrt`` None), each entry in three parts: its pieces up to the
-    first break behind which the next TF interval lies whole inside the entry (the build's own loop), the whole
-    intervals from :func:`_interval_composites` (one gather and a few FMAs each: the same pieces, computed once per
-    diagonal and interval), then its pieces from the last break on (the build's loop again). review183."""
+    first break behind which the next TF interval lies whole inside the entry, the whole intervals from
+    :func:`_interval_composites` (one gather and a few FMAs each: the same pieces, computed once per diagonal and
+    interval), then its pieces from the last break on. review183. Both piece loops take the build's own loop body,
+    :func:`_linear_piece` (review186: they were copies of it), so an entry that spans no whole interval has the
+    build's bits."""
     idx, s_f, s_b = _entries(lo, hi, n, None, None)
     width_e = dr.width(idx)
     d = s_b - s_f
-    x = tf.points[:, 0].astype(np.float32)
-    K = len(x)
-    X, OPQ, WQ, lam = _linear_constants(tf, length_over_h, substeps)
+    lin = _linear_constants(tf, length_over_h, substeps)
+    X, K = lin[0], lin[1]
     Cq, Eq, Tq = _interval_composites(tf, lo, hi, n, length_over_h, substeps)
     dr.eval(Cq, Eq, Tq)
     first, end = _substeps_to_take(tf, s_f, s_b, substeps)
@@ -904,27 +902,7 @@ def _build_table_shared(tf, lo: float, hi: float, n: int, length_over_h: float, 
     classify = tf.eval  # a callable: the TF dataclass itself must not enter the loop
     phase = mi.UInt32(0)  # 0: up to the first whole interval; 1: whole intervals; 2: the rest
     while (u < u_end) & (phase != 1):
-        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
-        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
-        q = dr.select(rising, ib, K - ib)
-        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
-        u_next = _piece_end(u, u + wq, u_brk, u_end)
-        c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
-        c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
-        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-        a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
-        a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
-        width = u_next - u
-        mean = _mean_neg_log1m(a_a, a_b)
-        mean = dr.select((mean == dr.inf) & (d != 0.0) & ~dr.gather(mi.Bool, OPQ, q), SLIVER_MEAN, mean)
-        dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
-        w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
-        C += T * (scale * (w_a * c_a + w_b * c_b))
-        T *= e
-        tau += dtau
-        passed = u_brk <= u_next
-        ib = dr.select(passed, ib + 1, ib)
-        u = u_next
+        u, ib, C, T, tau, passed = _linear_piece(classify, lin, s_f, d, rising, u_end, u, ib, C, T, tau)
         # the next interval whole inside the entry (phase 0 alone): its composite
         xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
         whole = (phase == 0) & passed & (ib < K) & (d != 0.0) & ((xb2 - s_f) / d <= u_end)
@@ -942,26 +920,7 @@ def _build_table_shared(tf, lo: float, hi: float, n: int, length_over_h: float, 
         go = (ib < K) & ((xb2 - s_f) / d <= u_end)
         phase = dr.select(go, mi.UInt32(1), mi.UInt32(2))
     while u < u_end:
-        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
-        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
-        q = dr.select(rising, ib, K - ib)
-        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
-        u_next = _piece_end(u, u + wq, u_brk, u_end)
-        c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
-        c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
-        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-        a_a, a_b = dr.clip(1.5 * a1 - 0.5 * a3, 0.0, 1.0), dr.clip(1.5 * a3 - 0.5 * a1, 0.0, 1.0)
-        a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
-        width = u_next - u
-        mean = _mean_neg_log1m(a_a, a_b)
-        mean = dr.select((mean == dr.inf) & (d != 0.0) & ~dr.gather(mi.Bool, OPQ, q), SLIVER_MEAN, mean)
-        dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
-        w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean)
-        C += T * (scale * (w_a * c_a + w_b * c_b))
-        T *= e
-        tau += dtau
-        ib = dr.select(u_brk <= u_next, ib + 1, ib)
-        u = u_next
+        u, ib, C, T, tau, _ = _linear_piece(classify, lin, s_f, d, rising, u_end, u, ib, C, T, tau)
     tau = mi.Float(dr.minimum(tau, 1e30))
     return _tensor(idx, n, C, one_minus_exp(tau)), tau
 
