@@ -13,7 +13,8 @@ Same bits as before (a probe, the module before and after alternated in one proc
 64-point TFs with opacities 0 and 1, an interval opaque throughout, depths up to 170, ranges [0, 1], [-0.5, 0.5] and
 [1000, 1001]: ``_build_table_linear`` plain, skip=False, tie_inside, ``range_derivatives`` (wrt lo and hi),
 ``tf_tangents`` and ``tf_adjoint(method="lanes")`` (by_lane, wrt="tf"), and ``_build_table_shared``; none differed),
-and the same speed (BENCHMARKS.md review186).
+and the same kernels (each of those builds' JIT kernels has the hash it had: the same code, so the same speed;
+``benchmarks/review186_builds.py``, BENCHMARKS.md review186).
 """
 
 from __future__ import annotations
@@ -28,11 +29,12 @@ mi.set_variant("llvm_ad_rgb")
 def _tf(rng, K, lo, hi, kind):
     from rcq.optics.transfer import LinearTF
 
-    x = lo + (hi - lo) * np.r_[0.0, np.sort(rng.uniform(0.05, 0.95, K - 2)), 1.0]
+    x = lo + (hi - lo) * np.r_[0.0, np.sort(rng.uniform(0.05, 0.85, K - 3)), 0.9, 1.0]
     a = rng.uniform(0.0, 0.8, K)
     c = rng.uniform(0.0, 1.0, (K, 3))
-    if kind == "hard":  # an isolated opacity of 1 between zeros (slivers), an interval opaque throughout
-        a[0], a[1], a[2], a[3], a[5], a[6] = 0.0, 0.0, 1.0, 0.0, 1.0, 1.0
+    if kind == "hard":  # an isolated opacity of 1 between zeros (slivers), an interval opaque throughout (the last,
+        # [0.9, 1] of the range: entries that end inside it cross at most one point)
+        a[0], a[1], a[2], a[3], a[K - 2], a[K - 1] = 0.0, 0.0, 1.0, 0.0, 1.0, 1.0
         c[2, 0], c[1, 1] = 1.0, 0.0
     if kind == "deep":  # entries past DEPTH_DONE = 25
         a = rng.uniform(0.95, 0.999, K)

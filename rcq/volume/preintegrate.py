@@ -793,7 +793,7 @@ def _interval_composites(tf, lo: float, hi: float, n: int, length_over_h: float,
     while u < u_end:
         wq = dr.select(tau > DEPTH_DONE, 2.0, wq0)
         u_next = dr.minimum(u + wq, u_end)
-        c, e, dtau = _piece_terms_linear(classify, u, u_next, s0, d, lam, opq)
+        c, e, dtau = _piece_terms_linear(classify, u, u_next, s0, d, lam, opq, constant=False)
         C += T * c
         T *= e
         tau += dtau
@@ -832,25 +832,30 @@ def _clip_unit(a):
     return dr.clip(a, 0.0, 1.0)
 
 
-def _piece_terms_linear(classify, u, u_next, s_f, d, lam, opq, clip_c=_clip_unit, clip_a=_clip_unit):
+def _piece_terms_linear(classify, u, u_next, s_f, d, lam, opq, clip_c=_clip_unit, clip_a=_clip_unit,
+                        constant: bool = True):
     """``(c, e, dtau)``: one piece [u, u_next] of an entry from ``s_f`` by ``d`` (:func:`_build_table_linear`,
     :func:`_build_table_shared`, :func:`_interval_composites`): its colour's share less the transmittance before it
     (``C += T c``), its transmittance and optical depth. Its end values extrapolated from the TF at its quarter
     points (``classify``), clipped by ``clip_c`` and ``clip_a`` (:func:`_build_table_linear`'s ``clip_colour`` and
-    ``tie_inside``); ``opq``: its interval is opaque throughout (:func:`_linear_constants`)."""
+    ``tie_inside``); ``opq``: its interval is opaque throughout (:func:`_linear_constants`). ``constant`` False:
+    no entry is constant (d != 0 on every lane that walks, :func:`_interval_composites`), its two selects left out
+    (the composites' kernel as review183's)."""
     c1, a1 = classify(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f))
     c3, a3 = classify(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f))
     c_a, c_b = clip_c(1.5 * c1 - 0.5 * c3), clip_c(1.5 * c3 - 0.5 * c1)
     a_a, a_b = clip_a(1.5 * a1 - 0.5 * a3), clip_a(1.5 * a3 - 0.5 * a1)
     # a constant entry's opacity as the TF gives it (1.5 a - 0.5 a rounds: 1 - alpha, all that counts near 1,
     # moved by an ulp of alpha)
-    a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
+    if constant:
+        a_a, a_b = dr.select(d == 0.0, a1, a_a), dr.select(d == 0.0, a1, a_b)
     width = u_next - u
     mean = _mean_neg_log1m(a_a, a_b, clip_a)
     # a sliver at an isolated opacity-1 point (see _linear_constants' OPQ): at most the mean of -ln w over w from 0
     # to float32's 2^-24, 1 + 24 ln 2. Not a constant entry (d = 0: one piece, whose opacity is the TF's at its
     # value, and q no interval of its)
-    mean = dr.select((mean == dr.inf) & (d != 0.0) & ~opq, SLIVER_MEAN, mean)
+    sliver = ((mean == dr.inf) & (d != 0.0)) if constant else mean == dr.inf
+    mean = dr.select(sliver & ~opq, SLIVER_MEAN, mean)
     dtau = dr.select(width > 0.0, lam * width * mean, 0.0)
     w_a, w_b, scale, e = _linear_weights(lam * width, a_a, a_b, dtau, mean, clip=clip_a)
     return scale * (w_a * c_a + w_b * c_b), e, dtau
