@@ -377,6 +377,24 @@ def _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq):
     return scale * (w_a * c_a + w_b * c_b), dtau, ex, w_a, w_b, scale
 
 
+def _adjoint_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau):
+    """One piece [u, u_next] of an entry (value ``s0 + u d``) by the adjoint's arithmetic (:func:`_piece_terms` of
+    the quarter points' extrapolated ends, clipped): ``(T before it, C, T, tau after it)``; the one body of
+    :func:`_walk_pieces`, :func:`_walk_composites` and :func:`_walk_shared`'s two piece phases."""
+    rc1, ra1 = lookup(dr.fma(dr.fma(0.25, u_next - u, u), d, s0), C0, A0)[3:]
+    rc3, ra3 = lookup(dr.fma(dr.fma(0.75, u_next - u, u), d, s0), C0, A0)[3:]
+    c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
+    c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+    P, dtau, ex = _piece_terms(ra1, ra3, c_a, c_b, d, u_next - u, lam, opq)[:3]
+    return mi.Float(T), C + T * P, T * ex, tau + dtau
+
+
+def _record_piece(rec, at, u, u_next, q, T_before, C, lane):
+    """A walked piece's record at ``at``: (u, u_next, q, T before it, C after it, lane), as the adjoint reads it."""
+    for buf, val in zip(rec, (u, u_next, mi.Float(q), T_before, C[0], C[1], C[2], mi.Float(lane)), strict=True):
+        dr.scatter(buf, val, at)
+
+
 @dr.syntax
 def _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offset=None, rec=None, skip=False):
     """``(C, tau, count)``: :func:`_build_table_linear`'s loop for the entries ``idx`` (by lane, ``tie_inside``, the
@@ -413,20 +431,11 @@ def _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offset=Non
         q = dr.select(rising, ib, K - ib)
         wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
         u_next = _piece_end(u, u + wq, u_brk, u_end)
-        rc1, ra1 = lookup(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f), C0, A0)[3:]
-        rc3, ra3 = lookup(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f), C0, A0)[3:]
-        c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
-        c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-        P, dtau, ex = _piece_terms(ra1, ra3, c_a, c_b, d, u_next - u, lam, dr.gather(mi.Bool, OPQ, q))[:3]
-        T_before = mi.Float(T)
-        C += T * P
-        T *= ex
-        tau += dtau
+        opq = dr.gather(mi.Bool, OPQ, q)
+        T_before, C, T, tau = _adjoint_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau)
         if dr.hint(recording, mode="scalar"):
             at = offset + count
-            for buf, val in zip(rec, (u, u_next, mi.Float(q), T_before, C[0], C[1], C[2], mi.Float(lane)),
-                                strict=True):
-                dr.scatter(buf, val, at)
+            _record_piece(rec, at, u, u_next, q, T_before, C, lane)
         count += 1
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
@@ -642,19 +651,9 @@ def _walk_composites(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, offset=N
             wq = wq0
         u_next = dr.minimum(u + wq, u_end)
         if dr.hint(recording, mode="scalar"):
-            rc1, ra1 = lookup(dr.fma(dr.fma(0.25, u_next - u, u), d, s0), C0, A0)[3:]
-            rc3, ra3 = lookup(dr.fma(dr.fma(0.75, u_next - u, u), d, s0), C0, A0)[3:]
-            c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
-            c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-            P, dtau, ex = _piece_terms(ra1, ra3, c_a, c_b, d, u_next - u, lam, opq)[:3]
-            T_before = mi.Float(T)
-            C += T * P
-            T *= ex
-            tau += dtau
+            T_before, C, T, tau = _adjoint_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau)
             at = offset + count
-            for buf, val in zip(rec, (u, u_next, mi.Float(q), T_before, C[0], C[1], C[2], mi.Float(lane)),
-                                strict=True):
-                dr.scatter(buf, val, at)
+            _record_piece(rec, at, u, u_next, q, T_before, C, lane)
         count += 1
         u = u_next
     return C, count
@@ -706,19 +705,10 @@ def _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq
         wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
         u_next = _piece_end(u, u + wq, u_brk, u_end)
         if dr.hint(recording, mode="scalar"):
-            rc1, ra1 = lookup(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f), C0, A0)[3:]
-            rc3, ra3 = lookup(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f), C0, A0)[3:]
-            c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
-            c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-            P, dtau, ex = _piece_terms(ra1, ra3, c_a, c_b, d, u_next - u, lam, dr.gather(mi.Bool, OPQ, q))[:3]
-            T_before = mi.Float(T)
-            C += T * P
-            T *= ex
-            tau += dtau
+            opq = dr.gather(mi.Bool, OPQ, q)
+            T_before, C, T, tau = _adjoint_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau)
             at = offset + count
-            for buf, val in zip(rec, (u, u_next, mi.Float(q), T_before, C[0], C[1], C[2], mi.Float(lane)),
-                                strict=True):
-                dr.scatter(buf, val, at)
+            _record_piece(rec, at, u, u_next, q, T_before, C, lane)
         count += 1
         passed = u_brk <= u_next
         ib = dr.select(passed, ib + 1, ib)
@@ -754,19 +744,10 @@ def _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq
         wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
         u_next = _piece_end(u, u + wq, u_brk, u_end)
         if dr.hint(recording, mode="scalar"):
-            rc1, ra1 = lookup(dr.fma(dr.fma(0.25, u_next - u, u), d, s_f), C0, A0)[3:]
-            rc3, ra3 = lookup(dr.fma(dr.fma(0.75, u_next - u, u), d, s_f), C0, A0)[3:]
-            c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
-            c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
-            P, dtau, ex = _piece_terms(ra1, ra3, c_a, c_b, d, u_next - u, lam, dr.gather(mi.Bool, OPQ, q))[:3]
-            T_before = mi.Float(T)
-            C += T * P
-            T *= ex
-            tau += dtau
+            opq = dr.gather(mi.Bool, OPQ, q)
+            T_before, C, T, tau = _adjoint_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau)
             at = offset + count
-            for buf, val in zip(rec, (u, u_next, mi.Float(q), T_before, C[0], C[1], C[2], mi.Float(lane)),
-                                strict=True):
-                dr.scatter(buf, val, at)
+            _record_piece(rec, at, u, u_next, q, T_before, C, lane)
         count += 1
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
@@ -929,7 +910,7 @@ def _shared_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
 def _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau, at1, at3, grad_a,
                        forward_also=None):
     r"""The opacities' share of :func:`_pieces_block` by one reverse pass (review175): per piece, the loss's part
-    :math:`L_i = T_i\,g_C\cdot P_i + c_{	au,i}\,\Delta	au_i` (:func:`_tf_adjoint_pieces`) differentiated by its
+    :math:`L_i = T_i\,g_C\cdot P_i + c_{\tau,i}\,\Delta\tau_i` (:func:`_tf_adjoint_pieces`) differentiated by its
     two quarter points' unclipped opacities ``ra1``, ``ra3`` (``dr.backward_from``: the pieces are independent, so
     each element's adjoint is its own piece's), each scatter-added to the two points its interpolant reads (``at1``,
     ``at3``: their ``(k, k1, t)``) by its hat weights 1 - t and t: point p's share :math:`\partial L_i/\partial r_1
