@@ -377,6 +377,17 @@ def _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq):
     return scale * (w_a * c_a + w_b * c_b), dtau, ex, w_a, w_b, scale
 
 
+def _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end):
+    """``(u_brk, q, u_next)`` of the adjoint's walks: the next break's u (2 past the last), the TF interval the
+    piece lies in and the piece's end (the break, the interval's sub-cut ``WQ``, or the entry's end; one piece to
+    the end where the depth passed :data:`DEPTH_DONE`)."""
+    xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+    u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
+    q = dr.select(rising, ib, K - ib)
+    wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
+    return u_brk, q, _piece_end(u, u + wq, u_brk, u_end)
+
+
 def _adjoint_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau):
     """One piece [u, u_next] of an entry (value ``s0 + u d``) by the adjoint's arithmetic (:func:`_piece_terms` of
     the quarter points' extrapolated ends, clipped): ``(T before it, C, T, tau after it)``; the one body of
@@ -426,11 +437,7 @@ def _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offset=Non
     recording = rec is not None
     lookup = tf.lookup_arrays  # (a callable: the TF dataclass itself must not enter the loop)
     while u < u_end:
-        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
-        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
-        q = dr.select(rising, ib, K - ib)
-        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
-        u_next = _piece_end(u, u + wq, u_brk, u_end)
+        u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
         opq = dr.gather(mi.Bool, OPQ, q)
         T_before, C, T, tau = _adjoint_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau)
         if dr.hint(recording, mode="scalar"):
@@ -699,11 +706,7 @@ def _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq
     lookup = tf.lookup_arrays
     phase = mi.UInt32(0)  # 0: up to the first whole interval; 1: whole intervals; 2: the rest
     while (u < u_end) & (phase != 1):
-        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
-        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
-        q = dr.select(rising, ib, K - ib)
-        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
-        u_next = _piece_end(u, u + wq, u_brk, u_end)
+        u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
         if dr.hint(recording, mode="scalar"):
             opq = dr.gather(mi.Bool, OPQ, q)
             T_before, C, T, tau = _adjoint_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau)
@@ -738,11 +741,7 @@ def _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq
         go &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), go)
         phase = dr.select(go, mi.UInt32(1), mi.UInt32(2))
     while u < u_end:
-        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
-        u_brk = dr.select(ib < K, (xb - s_f) / d, 2.0)
-        q = dr.select(rising, ib, K - ib)
-        wq = dr.select((d == 0.0) | (tau > DEPTH_DONE), 2.0, dr.gather(mi.Float, WQ, q))
-        u_next = _piece_end(u, u + wq, u_brk, u_end)
+        u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
         if dr.hint(recording, mode="scalar"):
             opq = dr.gather(mi.Bool, OPQ, q)
             T_before, C, T, tau = _adjoint_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau)
