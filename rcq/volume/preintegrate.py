@@ -611,13 +611,13 @@ def _carry_pieces(tf, length_over_h, substeps, u, u_next, q, T, g_l, coef_tau, s
         dr.eval(grad_a)
 
 
-def _composite_lanes(tf, lo, hi, n, k):
+def _composite_lanes(tf, lo, hi, n, k, X=None):
     """``(s0, d, q, u_end)`` of the (diagonal, interval) lanes ``k`` of :func:`_interval_composites` (its own
     arithmetic): the interval's first value in ray order, the value step, the interval and its span in u (0 where
-    no entry crosses it whole)."""
+    no entry crosses it whole); ``X``: the TF's breaks as an array already made (default: made here)."""
     x = tf.points[:, 0].astype(np.float32)
     K = len(x)
-    X = mi.Float(x)
+    X = mi.Float(x) if X is None else X
     m = mi.Int32(k // (K + 1)) - (n - 1)
     q = k % (K + 1)
     step = dr.opaque(mi.Float, (hi - lo) / max(n - 1, 1))
@@ -1098,17 +1098,7 @@ def _interval_composites(tf, lo: float, hi: float, n: int, length_over_h: float,
     (the entry's build does so from its own depth, at least this one: colour weighted below e^-25)."""
     X, K, OPQ, WQ, lam = _linear_constants(tf, length_over_h, substeps)
     k = dr.arange(mi.UInt32, (2 * n - 1) * (K + 1))
-    m = mi.Int32(k // (K + 1)) - (n - 1)
-    q = k % (K + 1)
-    step = dr.opaque(mi.Float, (hi - lo) / max(n - 1, 1))
-    d = mi.Float(m) * step
-    rising = m > 0
-    inner = (q >= 1) & (q <= K - 1) & (m != 0)
-    xa = dr.gather(mi.Float, X, dr.select(inner, q - 1, 0))
-    xb = dr.gather(mi.Float, X, dr.select(inner, q, 0))
-    s0 = dr.select(rising, xa, xb)
-    span = dr.select(inner, (dr.select(rising, xb, xa) - s0) / dr.select(inner, d, 1.0), 0.0)
-    u_end = dr.select(inner & (span <= 1.0 + 1e-3), span, 0.0)
+    s0, d, q, u_end = _composite_lanes(tf, lo, hi, n, k, X)
     u = mi.Float(0.0)
     tau = mi.Float(0.0)
     T = mi.Float(1.0)
