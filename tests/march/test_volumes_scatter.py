@@ -116,9 +116,11 @@ def test_two_volumes_lit_by_a_constant_environment_agree_with_volpath():
     _check(sun=False, env=1.0, raycast_opts={"env_samples": 2}, seed0=900, spp=1024, rc_spp=128)
 
 
-def test_gradients_of_two_scattering_volumes_are_refused():
-    # the several volumes' shadow walk carries the derivative of the sample's own medium alone (review167: one
-    # medium in several shapes): a gradient of several scattering media is refused by name
+def test_gradients_of_two_scattering_volumes_are_taken_since_review188():
+    # the several volumes' shadow walk carried the derivative of the sample's own medium alone (review167: one
+    # medium in several shapes), so a gradient of several scattering media was refused by name; review188 walks
+    # the adjoint into every medium's pieces (checked against the twin in tests/test_review188.py): the reverse
+    # mode's options are now given, and the switch back to the code before still refuses by name
     import drjit as dr
 
     rs = _scene({"type": "raycast"}, sun=True)
@@ -127,6 +129,8 @@ def test_gradients_of_two_scattering_volumes_are_refused():
     dr.enable_grad(params[key])
     params.update()
     R = rs.integrator().renderer
+    assert R.gradient_options(rs, R.gradient_inputs(rs)) is R.options
+    R.several_media_scattering = False
     with pytest.raises(OptionError, match=r"several volumes.*'right'.*scatters light"):
         R.gradient_options(rs, R.gradient_inputs(rs))
 
