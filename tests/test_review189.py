@@ -1,0 +1,43 @@
+"""review189 (the lead's, session 22): a command's warnings said once.
+
+The user check: ``rcq study two.xml -o st --quick --res 32`` of a hand-written scene whose media have
+``<float name="scale" value="2"/>`` under a TF said "rcq: warning: the medium's scale (2) of the volume has no
+effect with a transfer function ..." 4 times, one line a render that checks the options: each
+``warnings.catch_warnings()`` that quiets a render's checks inside the study resets Python's "once per place"
+registries. The CLI now says each warning's text once per command (``rcq.cli._warn_once``)."""
+
+from __future__ import annotations
+
+from rcq import cli
+from tests.test_review180 import _user_scene, small  # noqa: F401 (small: a fixture)
+
+
+def test_a_studys_repeated_warning_is_said_once(tmp_path, capsys, small):  # noqa: F811
+    """``rcq study blob.xml -o out --quick --res 16`` of a scene whose medium has scale 2 under a linear TF:
+    before, the scale line came 3 times with review180's cut-down settings (4 with the full quick study); now
+    once, and it is still said (the check could pass by saying nothing)."""
+    path = _user_scene(str(tmp_path))
+    text = open(path, encoding="utf-8").read()
+    text = text.replace('<medium type="heterogeneous" name="interior">',
+                        '<medium type="heterogeneous" name="interior"><float name="scale" value="2"/>')
+    assert 'value="2"' in text
+    open(path, "w", encoding="utf-8").write(text)
+    assert cli.main(["study", path, "-o", str(tmp_path / "out"), "--quick", "--res", "16"]) == 0
+    err = capsys.readouterr().err
+    said = [line for line in err.splitlines() if line.startswith("rcq: warning:") and "scale (2)" in line]
+    assert len(said) == 1, err
+
+
+def test_different_warnings_are_each_said():
+    """Two warnings of different text are both said, the same text again is not (the helper alone)."""
+    import io
+    import sys
+
+    show, out, old = cli._warn_once(), io.StringIO(), sys.stderr
+    sys.stderr = out
+    try:
+        for m in ("a", "b", "a", "b", "c"):
+            show(UserWarning(m), UserWarning, "f.py", 1)
+    finally:
+        sys.stderr = old
+    assert out.getvalue().splitlines() == ["rcq: warning: a", "rcq: warning: b", "rcq: warning: c"]
