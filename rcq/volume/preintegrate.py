@@ -377,6 +377,23 @@ def _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq):
     return scale * (w_a * c_a + w_b * c_b), dtau, ex, w_a, w_b, scale
 
 
+def _walk_start(tf, lo, hi, n, length_over_h, substeps, idx, skip):
+    """The adjoint walks' start for the entries ``idx``: ``(s_f, d, X, OPQ, WQ, K, lam, u, u_end, rising, ib)``,
+    the entries' first value and value step, the pieces' constants, the first and last u the build takes and the
+    first break (with ``skip``, the first ahead of u: :func:`_breaks_behind`; K where d = 0)."""
+    s_f, s_b = _entries(lo, hi, n, "tf", idx)[1:]
+    d = s_b - s_f
+    X, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
+    K = int(tf.points.shape[0])
+    lam = dr.opaque(mi.Float, length_over_h)
+    first, end = _substeps_to_take(tf, s_f, s_b, substeps)
+    u = mi.Float(first) * (1.0 / substeps)
+    u_end = mi.Float(end) * (1.0 / substeps)
+    rising = d > 0.0
+    ib0 = _breaks_behind(X, K, s_f, d, rising, u) if skip else mi.UInt32(0)
+    return s_f, d, X, OPQ, WQ, K, lam, u, u_end, rising, dr.select(d == 0.0, mi.UInt32(K), ib0)
+
+
 def _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end):
     """``(u_brk, q, u_next)`` of the adjoint's walks: the next break's u (2 past the last), the TF interval the
     piece lies in and the piece's end (the break, the interval's sub-cut ``WQ``, or the entry's end; one piece to
@@ -417,18 +434,8 @@ def _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offset=Non
     not at the TF's first (last, falling): each break behind it was a piece of width 0, which adds exactly nothing
     (its depth is 0, so its colour's scale and every derivative's are 0) and took an iteration: 75 % of the MNI
     scan's 64-point TF's 9.5 M pieces, 58 % of its 7-point TF's 127 k. C and tau keep their bits."""
-    s_f, s_b = _entries(lo, hi, n, "tf", idx)[1:]
+    s_f, d, X, OPQ, WQ, K, lam, u, u_end, rising, ib = _walk_start(tf, lo, hi, n, length_over_h, substeps, idx, skip)
     width_e = dr.width(idx)
-    d = s_b - s_f
-    X, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
-    K = int(tf.points.shape[0])
-    lam = dr.opaque(mi.Float, length_over_h)
-    first, end = _substeps_to_take(tf, s_f, s_b, substeps)
-    u = mi.Float(first) * (1.0 / substeps)
-    u_end = mi.Float(end) * (1.0 / substeps)
-    rising = d > 0.0
-    ib0 = _breaks_behind(X, K, s_f, d, rising, u) if skip else mi.UInt32(0)
-    ib = dr.select(d == 0.0, mi.UInt32(K), ib0)
     tau = dr.zeros(mi.Float, width_e)
     T = dr.full(mi.Float, 1.0, width_e)
     C = dr.zeros(mi.Color3f, width_e)
@@ -683,17 +690,8 @@ def _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq
     With ``acc`` (4 ``mi.Float64``, per composite lane) and ``gC`` (per lane), each whole interval scatter-adds
     :math:`T_q g_C` into ``acc[0:3]`` and :math:`g_C\\cdot C_{\\le q}` into ``acc[3]``. Without ``rec`` the pieces
     are not evaluated and ``count`` is a bound (the cuts alone, as :func:`_piece_bound`)."""
-    s_f, s_b = _entries(lo, hi, n, "tf", idx)[1:]
+    s_f, d, X, OPQ, WQ, K, lam, u, u_end, rising, ib = _walk_start(tf, lo, hi, n, length_over_h, substeps, idx, True)
     width_e = dr.width(idx)
-    d = s_b - s_f
-    X, OPQ, WQ = _piece_constants(tf, length_over_h, substeps)
-    K = int(tf.points.shape[0])
-    lam = dr.opaque(mi.Float, length_over_h)
-    first, end = _substeps_to_take(tf, s_f, s_b, substeps)
-    u = mi.Float(first) * (1.0 / substeps)
-    u_end = mi.Float(end) * (1.0 / substeps)
-    rising = d > 0.0
-    ib = dr.select(d == 0.0, mi.UInt32(K), _breaks_behind(X, K, s_f, d, rising, u))
     row = mi.UInt32(mi.Int32(idx % n) - mi.Int32(idx // n) + (n - 1)) * (K + 1)
     tau = dr.zeros(mi.Float, width_e)
     T = dr.full(mi.Float, 1.0, width_e)
