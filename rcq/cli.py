@@ -391,21 +391,6 @@ def _warn(line: str) -> None:
     print(f"rcq: warning: {line}", file=sys.stderr)
 
 
-def _warn_once():
-    """A ``warnings.showwarning`` for one command: each warning's text said once (as :func:`_warn`). Python's own
-    "once per place" does not hold across a study's or sweep's renders: each ``warnings.catch_warnings()`` that
-    quiets a render's option checks resets the places' registries, so ``rcq study`` of a scene whose medium has a
-    scale said the same "no effect with a transfer function" line 4 times (session 22's user check)."""
-    said = set()
-
-    def show(message, *_, **__):
-        line = str(message)
-        if line not in said:
-            said.add(line)
-            _warn(line)
-    return show
-
-
 def _scan_options(args) -> dict:
     """Keyword arguments of :func:`rcq.scan.prepare` from the scan flags of ``render`` and ``scene``."""
     reader = {}
@@ -1451,7 +1436,7 @@ def _main(argv) -> int:
             args = parser.parse_args(argv)
         except SystemExit as exc:  # usage errors (one line, printed) and --help
             return exc.code if isinstance(exc.code, int) else 2
-        from rcq.errors import OptionError, interrupt_kept, not_utf8
+        from rcq.errors import OptionError, interrupt_kept, not_utf8, warnings_once
 
         for arg in sys.argv[1:] if argv is None else argv:  # Mitsuba's and OpenEXR's file names are UTF-8
             if not_utf8(arg, "argument"):
@@ -1460,8 +1445,9 @@ def _main(argv) -> int:
 
         with warnings.catch_warnings(), _threads_kept(), _mitsuba_kept(), _progress_kept(), \
                 _sigterm_as_interrupt(), _stuck_renders_stopped(), interrupt_kept():  # all restored after
-            warnings.showwarning = _warn_once()  # as lines of rcq's own, each said once
-            return args.func(args)
+            warnings.showwarning = lambda message, *_, **__: _warn(str(message))  # as lines of rcq's own
+            with warnings_once():  # each text once in the command (as in a study's, sweep's, ... own: review195)
+                return args.func(args)
     except SystemExit:
         raise
     except KeyboardInterrupt as exc:

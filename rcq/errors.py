@@ -1,5 +1,6 @@
 """Exceptions of rcq. Each message names the parameter and what is allowed."""
 
+import contextlib
 import json
 import os
 import sys
@@ -178,6 +179,33 @@ class native_work:  # noqa: N801 - used as a context manager, as contextlib's ar
 
 #: what ``rcq: interrupted`` says of a Ctrl-C held by :class:`sigint_held`
 STARTING = "while rcq was starting (nothing done)"
+
+
+@contextlib.contextmanager
+def warnings_once():
+    """Each warning's text (and category) shown once within the block; as a decorator, once per call. Python's
+    own "once per place" does not hold across many renders: each ``warnings.catch_warnings()`` that quiets a
+    render's option checks resets the places' registries, so a study of a scene whose medium has a scale under
+    a TF said "the medium's scale (2) ... has no effect with a transfer function" once per render that checks
+    its options, 4 times (session 22's user check, from Python as from ``rcq study``). The filters still decide
+    what is shown (``ignore``, ``error``); this drops only a repeat of a text already shown, and hands the rest to
+    the ``warnings.showwarning`` there was (the command's line format, a test's recorder, logging's)."""
+    import warnings
+
+    before, said = warnings.showwarning, set()
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        key = (category, str(message))
+        if key not in said:
+            said.add(key)
+            before(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        if warnings.showwarning is show:  # (one set inside the block and left there is not undone)
+            warnings.showwarning = before
 
 
 def no_space(exc: BaseException) -> bool:

@@ -4,7 +4,8 @@ The user check: ``rcq study two.xml -o st --quick --res 32`` of a hand-written s
 ``<float name="scale" value="2"/>`` under a TF said "rcq: warning: the medium's scale (2) of the volume has no
 effect with a transfer function ..." 4 times, one line a render that checks the options: each
 ``warnings.catch_warnings()`` that quiets a render's checks inside the study resets Python's "once per place"
-registries. The CLI now says each warning's text once per command (``rcq.cli._warn_once``)."""
+registries. The CLI now says each warning's text once per command (since review195 through
+``rcq.errors.warnings_once``, which study, sweep, compare, fit and precision also take per call)."""
 
 from __future__ import annotations
 
@@ -29,15 +30,23 @@ def test_a_studys_repeated_warning_is_said_once(tmp_path, capsys, small):  # noq
 
 
 def test_different_warnings_are_each_said():
-    """Two warnings of different text are both said, the same text again is not (the helper alone)."""
+    """Two warnings of different text are both said, the same text again is not (the helper alone, under the
+    command's line format)."""
     import io
     import sys
+    import warnings
 
-    show, out, old = cli._warn_once(), io.StringIO(), sys.stderr
+    from rcq.errors import warnings_once
+
+    out, old = io.StringIO(), sys.stderr
     sys.stderr = out
     try:
-        for m in ("a", "b", "a", "b", "c"):
-            show(UserWarning(m), UserWarning, "f.py", 1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            warnings.showwarning = lambda message, *_, **__: cli._warn(str(message))
+            with warnings_once():
+                for m in ("a", "b", "a", "b", "c"):
+                    warnings.warn(m, UserWarning, stacklevel=1)
     finally:
         sys.stderr = old
     assert out.getvalue().splitlines() == ["rcq: warning: a", "rcq: warning: b", "rcq: warning: c"]

@@ -63,7 +63,7 @@ from rcq.analysis.collisions import time_range as _time_range
 from rcq.analysis.offsets import describe as describe_offsets
 from rcq.analysis.offsets import offset_check
 from rcq.analysis.stats import agreement
-from rcq.errors import OptionError
+from rcq.errors import OptionError, warnings_once
 from rcq.io import images as io
 from rcq.io.scene import integrator_name, load_scene_with, render
 from rcq.march.extent import clip_in_medium, sensor_position
@@ -946,6 +946,7 @@ def time_to_reach(points, target: float, rates=None, monte_carlo: bool = True):
 OUTPUTS = ("t_image.png", "speed_vs_error.png", "compare.json", "compare.csv")
 
 
+@warnings_once()  # each warning's text once per comparison (review195)
 def run_compare(scene_path: str, out_dir: str, *, res: int = 48, quick: bool = False, defines=None,
                 raycast_options=None, progress=print, volpath_spp: int | None = None,
                 allow_slow_volpath: bool = False, media_only: bool = False) -> dict:

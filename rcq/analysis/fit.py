@@ -40,7 +40,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, read_json
+from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, read_json, warnings_once
 from rcq.io.images import colour, is_xyz_film
 
 #: What ``rcq fit --fit`` accepts, and the traversed key (suffix) each names.
@@ -851,6 +851,7 @@ def _remove_earlier_views(output: str, views: int, keep) -> None:
                       f"this fit's {views})", stacklevel=2)
 
 
+@warnings_once()  # each warning's text once per fit (review195)
 def run_fit(scene_path: str, target_paths, output: str, *, poses: str | None = None, defines: dict | None = None,
             raycast_options: dict | None = None, parts=("color", "alpha"), iterations: int = 100,
             lr: float = 0.02, spp: int = 1, entries: int | None = None, start="flat", progress=None,

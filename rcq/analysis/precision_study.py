@@ -30,7 +30,7 @@ import warnings
 
 import numpy as np
 
-from rcq.errors import SceneError
+from rcq.errors import SceneError, warnings_once
 from rcq.io import images as io
 from rcq.io.scene import load_scene, render, scene_parameters
 
@@ -55,6 +55,7 @@ OUTPUTS = ("fig10.csv", "fig10_error_vs_bits.png", "fig11_fog_lsb.png", "fig12_1
            "sqrt_encoding.png", "precision.json")
 
 
+@warnings_once()  # each warning's text once per run (review195)
 def run_precision(scene_path: str, out_dir: str, *, quick: bool = False, f: float = 1.0,
                   progress=print, notice=None) -> dict:
     """The figures, tables and ``precision.json`` in ``out_dir``, moved there together at the end

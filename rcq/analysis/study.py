@@ -33,7 +33,7 @@ import time
 import numpy as np
 
 from rcq import scenes
-from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, no_space
+from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, no_space, warnings_once
 from rcq.io import images as io
 from rcq.io.scene import load_scene, render
 from rcq.options import COMPOSITINGS, INTERPOLATIONS, ORDERS
@@ -922,6 +922,7 @@ def section_files(out_dir: str, section: dict) -> dict:
     return {n: file_digest(os.path.join(out_dir, n)) for n in sorted(names)}
 
 
+@warnings_once()  # each warning's text once per study (review195: 4 times before)
 @io.one_run_at_a_time("study")  # one study at a time in a folder (review31)
 def run_study(out_dir: str, *, quick: bool = False, fresh: bool = False, progress=print,
               workers: int | None = None, scheduler: str | None = None, _lock=None, notice=None,

@@ -72,7 +72,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcq.analysis.provenance import differences, digest, render_key
-from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, no_space
+from rcq.errors import Interrupted, OptionError, RcqError, SceneError, interruption, no_space, warnings_once
 from rcq.io import images as io
 from rcq.io.scene import check_scene, load_scene_with, render, scene_parameters
 from rcq.options import BY_NAME
@@ -990,6 +990,7 @@ def _stored(exr: str, rec_path: str) -> dict | None:
 CHECK_SAID_S = 5.0
 
 
+@warnings_once()  # each warning's text once per sweep (review195)
 @io.one_run_at_a_time("sweep")  # review31: a second sweep moved the first's images into earlier/
 def run_sweep(scene_path: str, params: list[tuple[str, list]], out_dir: str, *, defines=None,
               spp=None, seed: int = 0, reference=None, progress=print, fresh: bool = False,
