@@ -156,8 +156,11 @@ def written_raycast(prep: Prepared, raycast: dict | None) -> dict | None:
 
 
 def write(prep: Prepared, xml_path: str, warn=warnings.warn, raycast: dict | None = None) -> str:
-    """Write the scene (XML and data beside it); returns the XML's path. A scan too far from the origin
-    (:func:`far_from_origin`) is written centred on it, with a warning and the offset in the XML's comment.
+    """Write the scene (XML and data beside it); returns the XML's path. The scan is written centred on the origin,
+    as :func:`render_scan` renders it (one rule: ``mi.load_file`` of the scene renders its image bit for bit; a scan
+    written where it lies, at (-120, 342, 95) mm, rendered up to 6.5e-6 off it in about 190 of its 1024 values,
+    16 x 16 x 4, before review195), the offset to the scanner's coordinates in the XML's comment; one too far from
+    the origin for Mitsuba's float32 placement (:func:`far_from_origin`) says so in a warning.
     ``raycast``: options of the integrator beyond the preset's (``--raycast``, :func:`written_raycast`), so that
     ``mi.load_file`` of the scene renders what :func:`render_scan` with them does; a ``.json`` TF file among
     them is copied into the scene's data/ folder (:func:`rcq.scan.scene.write_scene`)."""
@@ -166,13 +169,15 @@ def write(prep: Prepared, xml_path: str, warn=warnings.warn, raycast: dict | Non
     if raycast:
         comment += "\n     raycast options given on the command line: " + ", ".join(f"{k}={v}" for k, v in
                                                                                 raycast.items())
+    c = prep.scan.centre
     if far_from_origin(prep.scan):
-        c = prep.scan.centre
         warn(f"scan {prep.scan.source!r} lies {np.linalg.norm(c):.4g} mm from the origin, too far for Mitsuba's "
              f"float32 placement: the scene places it centred on the origin (add {_vec3(c)} mm to its "
              "coordinates for the scanner's)")
-        comment += f"\n     placed centred on the origin: the scanner's coordinates are these plus {_vec3(c)} mm"
-        prep = dataclasses.replace(prep, scan=centred(prep.scan))
+    if np.any(c != 0.0):
+        comment += (f"\n     placed centred on the origin, as rcq render renders it: the scanner's coordinates are "
+                    f"these plus {_vec3(c)} mm")
+    prep = dataclasses.replace(prep, scan=centred(prep.scan))
     write_scene(prep.scan, xml_path, prep.tf, prep.settings, comment, integrator)
     return xml_path
 
@@ -283,7 +288,8 @@ def render_scan(prep: Prepared, out: str | None = None, *, alpha: bool = False,
         raise OptionError(f"--alpha (alpha=True): an alpha channel is the volume's opacity, and {why}: leave "
                           "compositing at front_to_back and opacity_aov at true, or drop --alpha")
     remove_stale(tempfile.gettempdir())  # the scene and volume a killed render of an earlier rcq left there
-    # the image is the same wherever the scan lies; the scene written by rcq scene, loaded without writing it
+    # the image is the same wherever the scan lies; the scene written by rcq scene (centred, as here), loaded
+    # without writing it
     scene = load_scene(centred(prep.scan), prep.tf, prep.settings)
     if raycast:
         _set_raycast(scene, raycast)

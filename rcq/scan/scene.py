@@ -6,7 +6,8 @@ and render with ``rcq render scene.xml`` (or Mitsuba's ``volpath``, in
 physical mode). The grid's ``to_world`` is the scan's
 (:attr:`rcq.io.readers.Scan.to_world`, RAS+ mm), so the anatomy is the right
 way up and the right size; the cube that holds the medium has the same
-placement.
+placement. :func:`rcq.scan.render.write` (``rcq scene``) gives it the scan centred
+on the origin, as ``rcq render`` renders it (review195).
 """
 
 from __future__ import annotations
