@@ -882,7 +882,10 @@ def cmd_study(args) -> int:
     _start(args)
     from rcq.analysis import progress
 
-    scene = None if args.scene is None else _study_scan(args.scene, args.output) or _scene_file(args.scene)
+    scene = None if args.scene is None else _study_scan(args)
+    if scene is None:  # the report's study, or an XML scene's: a scan's flags refused, naming them
+        scene = None if args.scene is None else _scene_file(args.scene)
+        _study_scan_flags_refused(args)
     res = run_study(args.output, quick=args.quick, fresh=args.fresh, progress=_say(args), workers=args.workers,
                     scheduler=args.scheduler, notice=progress.say,  # a section redone, and why: said under -q
                     scene=scene, defines=_defines(args.define), res=args.res)
@@ -896,27 +899,50 @@ def cmd_study(args) -> int:
     return 0
 
 
-def _study_scan(arg: str, out_dir: str) -> str | None:
-    """``rcq study SCAN -o DIR``: the scan's scene (``rcq scene``'s, its defaults: preset auto) written to
-    ``DIR/scene/scan.xml`` (its grid in ``DIR/scene/data/``), which is studied; None where ``arg`` is no scan
-    (an XML scene, a bundled scene's name). The same bytes each run, so a resumed study keeps its sections."""
-    if _bundled_name(arg) or not os.path.exists(arg):
-        return None
+#: ``rcq study``'s flags for a scan alone (argparse's dest, and its default): those of ``rcq render SCAN``
+_STUDY_SCAN_FLAGS = {"raycast": None, "preset": "auto", "view": None, "azimuth": None, "elevation": None,
+                     "samples_per_voxel": None, "background": "0", "spacing": None, "shape": None, "dtype": None,
+                     "byte_order": None, "offset": 0, "volume": None}
+
+
+def _study_scan_flags_refused(args) -> None:
+    """A scan's flags given to a study of no scan: refused, naming them (argparse took them for every study)."""
+    from rcq.errors import OptionError
+
+    given = [f"--{k.replace('_', '-')}" for k, v in _STUDY_SCAN_FLAGS.items() if getattr(args, k) != v]
+    if given:
+        where = ("the report's study renders its bundled scenes with their own settings" if args.scene is None else
+                 f"{args.scene!r} is no scan: the study of an XML scene takes its integrator's options from the XML "
+                 "(edit it, or fill its <default>s with -D)")
+        raise OptionError(f"{', '.join(given)}: flags of a scan's study (rcq study SCAN -o DIR), as of rcq render "
+                          f"SCAN; {where}")
+
+
+def _study_scan(args) -> str | None:
+    """``rcq study SCAN -o DIR``: the scan's scene (``rcq scene``'s, with the scan flags and ``--raycast`` as
+    ``rcq render SCAN`` takes them: review195, before its defaults alone, preset auto) written to
+    ``DIR/scene/scan.xml`` (its grid in ``DIR/scene/data/``), which is studied; None where ``args.scene`` is no
+    scan (an XML scene, a bundled scene's name), whose study refuses the scan flags (:func:`cmd_study`). The same
+    bytes each run, so a resumed study keeps its sections."""
     from rcq.io.readers import is_scan
 
-    if not is_scan(arg):
+    arg, out_dir = args.scene, args.output
+    if _bundled_name(arg) or not os.path.exists(arg) or not is_scan(arg):
         return None
     from rcq import scan as rs
     from rcq.analysis.study import refuse_taken
 
+    raycast = _raycast(args, beside=arg)  # (checked before anything is written)
+    opts = _scan_options(args)
     refuse_taken(out_dir)  # another tool's results in DIR: refused before the scene is written there
     path = os.path.join(out_dir, "scene", "scan.xml")
-    prep = rs.prepare(arg, warn=_warn)
-    rs.write(prep, path)
+    prep = rs.prepare(arg, **opts)
+    rs.write(prep, path, raycast=raycast)
     from rcq.analysis import progress
 
-    progress.say(f"study: the scene of {arg} written to {path} (preset {prep.info['preset']}; for another preset, "
-                 f"spacing or view: rcq scene {arg} -o FILE.xml with its flags, then rcq study FILE.xml)")
+    taken = f", --raycast {', '.join(f'{k}={v}' for k, v in raycast.items())}" if raycast else ""
+    progress.say(f"study: the scene of {arg} written to {path} ({_preset_said(prep, raycast, opts.get('preset'))}"
+                 f"{taken}{_spacing_taken(prep, args)}), as rcq render {arg} with these flags renders it")
     return path
 
 
@@ -1026,11 +1052,12 @@ def cmd_scenes(args) -> int:
     return 0
 
 
-def _add_scan_flags(p) -> None:
-    """The flags of ``render`` (for a scan) and ``scene``: preset, view, image, reading raw data."""
+def _add_scan_flags(p, res: bool = True, title: str = "scans") -> None:
+    """The flags of ``render`` (for a scan), ``scene`` and ``study`` (``res``: False, its own ``--res``): preset,
+    view, image, reading raw data."""
     from rcq.scan.views import VIEWS
 
-    g = p.add_argument_group("scans")
+    g = p.add_argument_group(title)
     g.add_argument("--preset", default="auto",
                    help="transfer-function preset: ct-bone, ct-soft-tissue, ct-lung, ct-angio (HU), mr-default, "
                         "mr-t2-brain, mr-t1-brain, mr-generic, auto (CT-like data: ct-bone, else mr-generic), "
@@ -1043,7 +1070,8 @@ def _add_scan_flags(p) -> None:
     g.add_argument("--azimuth", type=float, default=None,
                    help="degrees about the superior axis from anterior towards the patient's left")
     g.add_argument("--elevation", type=float, default=None, help="degrees towards superior, -90 to 90")
-    g.add_argument("--res", type=_positive, default=None, help="image height and width in pixels (default 384)")
+    if res:
+        g.add_argument("--res", type=_positive, default=None, help="image height and width in pixels (default 384)")
     g.add_argument("--samples-per-voxel", type=float, default=None, help="ray-casting rate f (default 1)")
     g.add_argument("--background", default="0", help="background radiance, one or three numbers (default 0)")
     g.add_argument("--spacing", default=None, help="mm per voxel, one or three numbers (.npy, .vol, raw)")
@@ -1201,8 +1229,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("scene", nargs="?", default=None, metavar="SCENE",
                     help="your Mitsuba XML scene (or a bundled scene's name): its study (classification order and "
                          "samples per voxel, interpolation, buffer bits; each image's error and time) in place of "
-                         "the report's on the bundled scenes; a scan: its scene (rcq scene's, with its defaults) "
-                         "written to DIR/scene/scan.xml and studied")
+                         "the report's on the bundled scenes; a scan: its scene (rcq scene's, with the scan flags "
+                         "and --raycast below, as rcq render SCAN takes them) written to DIR/scene/scan.xml and "
+                         "studied")
     st.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     st.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE",
                     help="with SCENE: fill the scene's <default name=...>")
@@ -1213,6 +1242,12 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--fresh", action="store_true",
                     help="redo every section (by default sections finished before with the same key, "
                          "in DIR/.sections, are kept)")
+    st.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
+                    help="a scan: raycast options of its scene beyond the preset's, as rcq render SCAN takes them "
+                         "(e.g. shading=none, termination=0.01); the study varies order, samples_per_voxel, "
+                         "interpolation and the bits itself")
+    _add_scan_flags(st, res=False, title="scans (rcq study SCAN: the scene studied is the one rcq render SCAN "
+                                         "renders with these flags)")
     _common(st)
     _cluster(st)
     st.set_defaults(func=cmd_study)
