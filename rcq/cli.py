@@ -900,7 +900,7 @@ def cmd_study(args) -> int:
 
 
 #: ``rcq study``'s flags for a scan alone (argparse's dest, and its default): those of ``rcq render SCAN``
-_STUDY_SCAN_FLAGS = {"raycast": None, "preset": "auto", "view": None, "azimuth": None, "elevation": None,
+_STUDY_SCAN_FLAGS = {"spp": None, "raycast": None, "preset": "auto", "view": None, "azimuth": None, "elevation": None,
                      "samples_per_voxel": None, "background": "0", "spacing": None, "shape": None, "dtype": None,
                      "byte_order": None, "offset": 0, "volume": None}
 
@@ -1242,6 +1242,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--fresh", action="store_true",
                     help="redo every section (by default sections finished before with the same key, "
                          "in DIR/.sections, are kept)")
+    st.add_argument("--spp", type=_positive, default=None,
+                    help="a scan: samples per pixel of its scene (default 1), as rcq render SCAN's --spp")
     st.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
                     help="a scan: raycast options of its scene beyond the preset's, as rcq render SCAN takes them "
                          "(e.g. shading=none, termination=0.01); the study varies order, samples_per_voxel, "

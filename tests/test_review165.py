@@ -200,7 +200,7 @@ def test_rcq_scene_names_a_tf_files_description_in_its_comment(tmp_path, monkeyp
                                                   "points": [[-1000, 0, 0, 0, 0], [400, 1, 1, 1, 0.5]]}))
     assert cli.main(["scene", "ct.npy", "-o", "mine/ct.xml", "--preset", "tf.json"]) == 0
     head = (tmp_path / "mine" / "ct.xml").read_text().splitlines()[1].strip()
-    assert head == line, head
+    assert head == line.removesuffix(" -->"), head  # (since review195 the scan's placement is said on the next line)
 
 
 def test_an_error_target_of_no_effect_at_f_64_is_said_why(tmp_path, capsys):

@@ -150,37 +150,39 @@ def test_the_scene_of_a_scan_off_the_origin_renders_rcq_renders_image(tmp_path, 
 
 def _recorded_options(monkeypatch) -> list:
     """The raycast options of every integrator the study renders with (:meth:`Study._raycast`, the one place its
-    sections' and reference's integrators are made)."""
+    sections' and reference's integrators are made), and the sample counts of the scene they render."""
     from rcq.analysis import study as st
 
-    seen, made = [], st.Study._raycast
+    seen, made, spp = [], st.Study._raycast, set()
 
     def recording(self, **changes):
         integrator = made(self, **changes)
         seen.append(integrator.renderer.options)
+        spp.add(self.user_scene()[0].sensors()[0].sampler().sample_count())
         return integrator
 
     monkeypatch.setattr(st.Study, "_raycast", recording)
-    return seen
+    return seen, spp
 
 
 def test_a_scans_study_takes_render_scans_flags(tmp_path, monkeypatch, capsys, small):  # noqa: F811
     """``rcq study ct.nrrd -o st --quick --res 16 --preset window:400,500 --raycast shading=none --raycast
-    termination=0.5`` (a radiology window in place of the auto preset, mr-generic with Phong shading, and an
-    early termination at transmittance 0.5). Before: exit 2, "unrecognized arguments: --preset window:400,500
-    ...". Now exit 0; the studied scene (st/scene/scan.xml) holds them, and every one of the study's renders (15
-    integrators with these cut-down settings: the reference, each order and rate, each interpolation, each
-    number of bits) has shading 'none', termination 0.5 and the window's TF (points at 300 and 700, its level
-    500 -+ width/2), where the study without the flags renders Phong shading and termination 1e-3. The progress
-    line names the preset and the options taken."""
+    termination=0.5 --spp 2`` (a radiology window in place of the auto preset, mr-generic with Phong shading, an
+    early termination at transmittance 0.5, 2 samples a pixel). Before: exit 2, "unrecognized arguments:
+    --preset window:400,500 ...". Now exit 0; the studied scene (st/scene/scan.xml) holds them, and every one of
+    the study's renders (15 integrators with these cut-down settings: the reference, each order and rate, each
+    interpolation, each number of bits) has shading 'none', termination 0.5 and the window's TF (points at 300
+    and 700, its level 500 -+ width/2), and its scene 2 samples a pixel, where the study without the flags
+    renders Phong shading, termination 1e-3 and 1 sample. The progress line names the preset and the options
+    taken."""
     import xml.etree.ElementTree as ET
 
     from rcq import cli
 
     monkeypatch.chdir(tmp_path)
     scan = _off_centre_scan(tmp_path, ".nrrd")
-    seen = _recorded_options(monkeypatch)
-    flags = ["--preset", "window:400,500", "--raycast", "shading=none", "--raycast", "termination=0.5"]
+    seen, spp = _recorded_options(monkeypatch)
+    flags = ["--preset", "window:400,500", "--raycast", "shading=none", "--raycast", "termination=0.5", "--spp", "2"]
     assert cli.main(["study", scan, "-o", "st", "--quick", "--res", "16", *flags]) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "--raycast shading=none, termination=0.5" in out and "window" in out, out
@@ -192,10 +194,13 @@ def test_a_scans_study_takes_render_scans_flags(tmp_path, monkeypatch, capsys, s
         assert o.shading == "none" and o.termination == 0.5, (o.shading, o.termination)
         xs = [row[0] for row in o.tf.points]
         assert min(xs) == pytest.approx(300.0) and max(xs) == pytest.approx(700.0), xs
+    assert spp == {2}, spp
 
     seen.clear()
+    spp.clear()
     assert cli.main(["study", scan, "-o", "plain", "--quick", "--res", "16"]) == 0
     assert seen and all(o.shading == "phong" and o.termination == 1e-3 for o in seen)
+    assert spp == {1}, spp
 
 
 @pytest.mark.parametrize("args, why", [
@@ -219,8 +224,8 @@ def test_a_scans_study_flags_are_refused_for_a_study_of_no_scan(tmp_path, monkey
 
 def test_the_scan_flags_list_has_the_parsers_defaults():
     """``rcq.cli._STUDY_SCAN_FLAGS`` (what counts as "given") holds each flag's default as the study's parser has
-    it, and every scan flag of ``rcq render`` but --res (the study's own) is among them: a flag added to the scan
-    flags and not to the list would be taken silently by an XML scene's study."""
+    it, and every scan flag of ``rcq render`` but --res (the study's own) is among them, with --raycast and --spp:
+    a flag added to the scan flags and not to the list would be taken silently by an XML scene's study."""
     from rcq import cli
 
     parser = cli.build_parser()
@@ -229,4 +234,4 @@ def test_the_scan_flags_list_has_the_parsers_defaults():
     sub = next(a for a in parser._actions if a.dest == "command")
     scan_group = next(g for g in sub.choices["render"]._action_groups if g.title == "scans")
     names = {a.dest for a in scan_group._group_actions} - {"res"}
-    assert names | {"raycast"} == set(cli._STUDY_SCAN_FLAGS), names
+    assert names | {"raycast", "spp"} == set(cli._STUDY_SCAN_FLAGS), names

@@ -174,10 +174,10 @@ def write(prep: Prepared, xml_path: str, warn=warnings.warn, raycast: dict | Non
         warn(f"scan {prep.scan.source!r} lies {np.linalg.norm(c):.4g} mm from the origin, too far for Mitsuba's "
              f"float32 placement: the scene places it centred on the origin (add {_vec3(c)} mm to its "
              "coordinates for the scanner's)")
-    if np.any(c != 0.0):
+    if np.abs(c).max() > 1e-9 * float(prep.scan.spacing.min()):  # (a scan centred already: float64 rounding off 0)
         comment += (f"\n     placed centred on the origin, as rcq render renders it: the scanner's coordinates are "
                     f"these plus {_vec3(c)} mm")
-    prep = dataclasses.replace(prep, scan=centred(prep.scan))
+        prep = dataclasses.replace(prep, scan=centred(prep.scan))
     write_scene(prep.scan, xml_path, prep.tf, prep.settings, comment, integrator)
     return xml_path
 
