@@ -1160,7 +1160,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-s", "--sensor", type=_index, default=None, metavar="INDEX",
                    help="XML scene: index of the sensor to render, in declaration order (default 0), as Mitsuba's -s")
     r.add_argument("--raycast", action="append", metavar="OPTION=VALUE",
-                   help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8 (see README)")
+                   help="raycast options beyond the scene's defaults, e.g. samples_per_voxel=8, "
+                        "error_target=0.00392157 (one 8-bit LSB, 1/255: each ray's step for that largest error) "
+                        "or skip_gaps=8 (see README's table of options)")
     r.add_argument("--integrator", choices=("raycast",), default=None,
                    help="XML scene: render with raycast in place of the scene's own integrator (e.g. volpath: its "
                         "settings such as max_depth are not used; said in a line), its options from --raycast")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import warnings
 from dataclasses import dataclass
 
@@ -230,6 +231,21 @@ def _fail(name: str, what: str, value) -> OptionError:
     return OptionError(f"raycast: '{name}' must be {what} (got {value!r})")
 
 
+_NUMBER = r"(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+#: a number over a number, as "1/255": refused (as Mitsuba's XML <float> refuses it), naming the decimal
+_FRACTION = re.compile(rf"\s*([-+]?{_NUMBER})\s*/\s*({_NUMBER})\s*")
+
+
+def _fraction(value) -> str | None:
+    """A string written as a fraction of two numbers (``"1/255"``, as the README writes error_target's LSB) as
+    the decimal to write in its place (``"0.00392157"``, 6 significant digits: float32 holds about 7), else None
+    (review197: ``--raycast error_target=1/255`` was told only "must be a number")."""
+    m = _FRACTION.fullmatch(value) if isinstance(value, str) else None
+    if m is None or float(m.group(2)) == 0.0:
+        return None
+    return f"{float(m.group(1)) / float(m.group(2)):.6g}"
+
+
 def _points_text(value) -> str:
     """``tf_points`` given as rows of 5 numbers (an ``mi.TensorXf`` of shape (K, 5), as ``mi.load_dict``
     passes one; from Python also a NumPy array or a list of rows) as its string form, each number written
@@ -338,6 +354,10 @@ def coerce(opt: Option, value):
     except (TypeError, ValueError):
         x = _one_number(value)  # a Dr.Jit value of one entry (mi.Float(0.5), as load_dict passes one through)
         if x is None:
+            decimal = _fraction(value)
+            if decimal is not None and opt.type == "float":
+                raise OptionError(f"raycast: '{name}' must be a number (got {value!r}: a fraction is not read, as "
+                                  f"Mitsuba's XML <float> reads none; write {decimal})") from None
             raise _fail(name, "an integer" if opt.type == "integer" else "a number", value) from None
     if not math.isfinite(x):
         raise _fail(name, "finite", value)
