@@ -12,12 +12,20 @@ render did not: now a warning, and the miss an xfail below), and fixed point, wh
 ``--raycast error_target=1/255``, as the README writes the target, was refused as "must be a number" alone.
 """
 
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
 import pytest
 
 from rcq.errors import OptionError
+from rcq.io.scene import render
 from rcq.options import RaycastOptions
+from tests.conftest import grid_scene
 
 LSB = 1.0 / 255.0
+SMOOTH = "0 0 0 0 0; 0.15 0.1 0.2 0.6 0; 0.35 0.2 0.5 0.9 0.03; 0.6 1 0.6 0.2 0.2; 1 1 1 0.9 0.6"
 
 
 def test_a_fraction_is_refused_with_its_decimal():
@@ -60,3 +68,133 @@ def test_render_help_names_issue_19s_options(capsys):
         rcq.cli.build_parser().parse_args(["render", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "error_target=0.00392157 (one 8-bit LSB, 1/255" in text and "skip_gaps=8" in text, text
+
+
+def test_phong_in_post_with_an_error_target_warns():
+    """error_target with shading='phong' in post: the bound (rcq.march.adaptive) covers the TF's colours and
+    opacities, not the lighting's change inside a segment. Before: the README said so; the render said nothing,
+    and a pixel missed the target (``test_phong_misses_on_grazing_rays``). Now the options warn, naming both; not
+    in pre (the voxels are lit before the classified grid's bound is taken: covered), not unshaded, not at
+    error_target=0."""
+    with pytest.warns(UserWarning, match=r"error_target=0.00392157 bounds .* not of shading='phong''s lighting"):
+        RaycastOptions(tf="linear", tf_points=SMOOTH, shading="phong", error_target=LSB)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        RaycastOptions(tf="linear", tf_points=SMOOTH, shading="phong", error_target=LSB, order="pre")
+        RaycastOptions(tf="linear", tf_points=SMOOTH, error_target=LSB)
+        RaycastOptions(tf="linear", tf_points=SMOOTH, shading="phong")
+
+
+def _blobs(shape, k, seed, width):
+    r = np.random.default_rng(seed)
+    z, y, x = np.meshgrid(*(np.linspace(0, 1, n) for n in shape), indexing="ij")
+    d = np.zeros(shape)
+    for _ in range(k):
+        c = r.uniform(0.25, 0.75, 3)
+        d += r.uniform(0.4, 0.8) * np.exp(-((x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2) / width)
+    return np.minimum(d, 1.0).astype(np.float32)  # clipped: plateaus of value 1, where the gradient is 0
+
+
+def _mesh_scene(tmp_path, res=48):
+    """The user's scene: a 40x32x24 grid (Z, Y, X = 24, 32, 40) of clipped blobs, placed by its own to_world
+    (unit cube centred, scaled 1.7 x 1.1 x 0.8, turned 33 degrees about (1, 0.5, 0.2)), whose medium is bounded by
+    an octahedron mesh that is not the grid's box; a perspective camera, a dim sky and a sun."""
+    verts = np.array([[0.7, 0, 0], [-0.7, 0, 0], [0, 0.6, 0], [0, -0.6, 0], [0, 0, 0.65], [0, 0, -0.65]]) \
+        + [0.05, 0.02, 0]
+    faces = [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
+    obj = tmp_path / "octa.obj"
+    obj.write_text("".join(f"v {a:g} {b:g} {c:g}\n" for a, b, c in verts)
+                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
+    T = mi.ScalarTransform4f
+    grid_to_world = T().rotate([1, 0.5, 0.2], 33) @ T().scale([1.7, 1.1, 0.8]) @ T().translate([-0.5, -0.5, -0.5])
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "raycast", "tf": "linear", "tf_points": SMOOTH},
+        "sensor": {"type": "perspective", "fov": 20,
+                   "to_world": T().look_at(origin=[2.2, 1.3, 3.0], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 1}},
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.05, 0.06, 0.1]}},
+        "sun": {"type": "directional", "direction": [-0.4, -1, -0.6], "irradiance": {"type": "rgb",
+                                                                                      "value": [1, 0.97, 0.9]}},
+        "octa": {"type": "obj", "filename": str(obj), "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.0, "sigma_t": {
+                     "type": "gridvolume", "data": mi.TensorXf(_blobs((24, 32, 40), 7, 3, 0.08)[..., None]),
+                     "to_world": grid_to_world}}},
+    })
+
+
+def _error(scene, **opts):
+    """The largest error of the error_target render against f = 64, in LSB (the same options otherwise)."""
+    r = scene.integrator().renderer
+    r.count_samples = True
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # (the warning above, tested there)
+        r.set_options(**opts, samples_per_voxel=64.0, error_target=0.0)
+        ref = np.array(render(scene, seed=1), np.float64)
+        n_ref = float(dr.sum(r.last_steps)[0])
+        r.set_options(**opts, samples_per_voxel=0.5, error_target=4 * LSB)
+        img = np.array(render(scene, seed=1), np.float64)
+    return float(np.abs(img - ref)[..., :3].max() / LSB), float(dr.sum(r.last_steps)[0]) / n_ref
+
+
+PHONG = {"shading": "phong", "diffuse": 3.0, "ambient": 0.0, "specular": 0.0}
+
+
+def test_the_mesh_scene_meets_the_target_unshaded(tmp_path):
+    """The scene of the miss below, unshaded and in pre with the same lighting: 4 LSB met (measured 0.0059 and
+    0.027 LSB, 10^3 and 10^2 below the target), the rays' steps not all at the h/64 clamp (0.89 and 0.87 of the
+    f = 64 render's samples): what misses below is the lighting of post."""
+    scene = _mesh_scene(tmp_path)
+    err, share = _error(scene)
+    assert err <= 4.0 and share < 0.95, (err, share)
+    err, share = _error(scene, order="pre", **PHONG)
+    assert err <= 4.0 and share < 0.95, (err, share)
+
+
+@pytest.mark.xfail(strict=True, reason="review197: shading in post is not covered by error_target's bound "
+                                       "(rcq.march.adaptive; README); the options warn. Measured 10.4 LSB at 4 LSB "
+                                       "on a few grazing pixels, where f = 32 is 7.9 LSB from f = 64 as well")
+def test_phong_misses_on_grazing_rays(tmp_path):
+    """A user sets error_target=4/255 with shading='phong', diffuse=3 (ambient and specular 0) on the mesh scene.
+    Measured: 10.36 LSB from f = 64 at 48x48 (4.2 at 32x32, 6.95 at 64x64: a few pixels along the octahedron's
+    edge; the default diffuse=0.7, ambient 0.2, specular 0.3 gave 2.42, met). Ambient=3 alone (a colour scale)
+    met it (0.018), so the lighting's change along the ray is what the bound misses."""
+    err, _ = _error(_mesh_scene(tmp_path), **PHONG)
+    assert err <= 4.0, err
+
+
+def _shells(n=64, radii=(0.2, 0.55, 0.9)):
+    z, y, x = np.meshgrid(*(np.linspace(-1, 1, n),) * 3, indexing="ij")
+    r = np.sqrt(x * x + y * y + z * z)
+    d = np.zeros_like(r)
+    for rad in radii:  # shells 2.5 voxels thick, about 11 voxels of zeros between (at least one empty block)
+        d = np.maximum(d, np.clip(1 - np.abs(r - rad) / 0.04, 0, 1))
+    return d.astype(np.float32)
+
+
+@pytest.mark.parametrize("options", [{}, {"order": "pre"}, {"jitter": True}, {"tf": "none"},
+                                     {"error_target": LSB, "samples_per_voxel": 0.5}])
+def test_every_gap_of_nested_shells_is_skipped_bit_for_bit(options):
+    """Three nested spherical shells (64^3, a turned cube, a perspective camera: a ray through the middle crosses
+    6 walls and 5 empty gaps). skip_gaps=8 and 1 against skipping off: the same bits (post, pre, jitter, physical,
+    error_target), and 8 takes fewer samples than 1, which takes fewer than off (measured at 128^3 and 64x64:
+    0.503, 0.515 of off), so the equality is of renders that skipped different gaps."""
+    T = mi.ScalarTransform4f
+    sensor = {"type": "perspective", "fov": 30,
+              "to_world": T().look_at(origin=[2.2, 1.3, 3.0], target=[0, 0, 0], up=[0, 1, 0]),
+              "film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": 1}}
+    integ = {"type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 0.05 0.2 0.4 0.9 0; 0.5 0.9 0.6 0.3 0.15; "
+                                                            "1 1 1 1 0.4"}
+    scene = mi.load_dict(grid_scene(_shells(), integrator=integ, to_world=T().rotate([0, 1, 0], 20),
+                                    sensor=sensor, env=[0.05, 0.06, 0.1]))
+    r = scene.integrator().renderer
+    r.count_samples = True
+    out = {}
+    for label, skip, k in (("off", False, 1), ("1", True, 1), ("8", True, 8)):
+        r.set_options(**options, empty_space_skipping=skip, skip_gaps=k)
+        img = render(scene, seed=3)
+        out[label] = (img.view(np.uint32), float(dr.sum(r.last_steps)[0]))
+    assert np.array_equal(out["1"][0], out["off"][0]) and np.array_equal(out["8"][0], out["off"][0])
+    assert out["8"][1] < out["1"][1] < out["off"][1], [v[1] for v in out.values()]
