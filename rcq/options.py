@@ -207,7 +207,9 @@ OPTIONS: tuple[Option, ...] = (
            "table each), or physical mode without scattering; refused with `levoy` in post, opacity_correction=false, "
            "and a gridvolume with `filter_type=\"nearest\"` or a `wrap_mode` other than `clamp`; with "
            "`accumulation_bits` the bound leaves the buffer's rounding out (a warning below 16 bits: 8 bits "
-           "at 1/255 were 0.15 off, 16 bits 3e-4)",
+           "at 1/255 were 0.15 off, 16 bits 3e-4 on a 16^3 blob; from 16 bits, at the render where a ray's "
+           "64 D/h steps (D the grid's diagonal) can round by more than the target: 16 bits on a 48^3 grid 0.010); "
+           "with `shading=\"phong\"` in post the lighting is not covered either (a warning)",
            lo=1e-6, hi=1.0, zero="uniform", affects=frozenset({"skip"})),
 )
 
@@ -837,7 +839,8 @@ class RaycastOptions:
                     f"of accumulation_bits={o.accumulation_bits}: each step rounds the buffer by up to half of "
                     f"2^-{o.accumulation_bits}, and the short steps a target asks for add up (8 bits at "
                     "error_target=1/255: 0.15 from the float image, where samples_per_voxel=2 is 0.0067); use "
-                    f"accumulation_bits >= {ROUNDING_WARN_BITS} (16: 3e-4) or error_target=0", stacklevel=4)
+                    f"accumulation_bits >= {ROUNDING_WARN_BITS} (16: 3e-4 on a 16^3 blob; a larger grid's rays "
+                    "round more: the render says where they can miss the target) or error_target=0", stacklevel=4)
             if o.shading != "none" and o.order == "post":
                 # review197: said in the README only; a user's mesh-shaped medium with diffuse=3 missed 4/255 by
                 # 10.4/255 at 48x48 (a grazing ray's few pixels, where f = 32 is 7.9/255 from f = 64 too at 64x64)

@@ -47,7 +47,7 @@ import numpy as np
 
 from rcq import backend
 from rcq.errors import OptionError, SceneError
-from rcq.march.adaptive import block_rates
+from rcq.march.adaptive import F_MAX, block_rates
 from rcq.march.adjoint import (
     CellMarks,
     CellSlots,
@@ -103,7 +103,7 @@ from rcq.march.scatter import (
 )
 from rcq.march.skip import Skipper, empty_blocks
 from rcq.optics import composite
-from rcq.options import CACHES, OPTIONS, RaycastOptions
+from rcq.options import CACHES, OPTIONS, ROUNDING_WARN_BITS, RaycastOptions
 from rcq.volume.classify import classified_lookup, make_classifier, voxel_values
 from rcq.volume.grid import (
     Grid,
@@ -470,6 +470,38 @@ def _warn_rounded_opacities(grid: Grid, opts: RaycastOptions) -> None:
         warnings.warn("raycast: " + line, stacklevel=4)
 
 
+def _warn_target_rounding(grid: Grid, opts: RaycastOptions) -> None:
+    """A warning where ``error_target`` with ``accumulation_bits`` N >= 16 (below, :class:`RaycastOptions` warns
+    whatever the grid) may miss its target by fixed point's rounding, which the bound leaves out: a ray along the
+    grid box's diagonal D at the finest step h/64 takes up to 64 D / h steps, and each rounds the buffer by up to
+    half of 2^-N (nearest; 2^-N truncated), so they can add up to 64 D / h x 2^-(N+1). Said where that is above
+    the target, with the fewest bits that keep it below (review197: a user's 48^3 grid, the TF's opacity stepping
+    0.01 to 0.35 over 1e-4 of the range, at 16 bits and error_target=1/255 was 2.64 LSB from the float image at
+    f = 64, a sphere of blobs 1.10: worst case 10.4 LSB; at 20 bits 0.13 and 0.021 LSB, worst case 0.65, without
+    a word at either)."""
+    n = opts.accumulation_bits
+    if not (opts.error_target > 0.0 and n >= ROUNDING_WARN_BITS):
+        return
+    axes = grid.to_world[:3, :3]
+    diagonal = max(float(np.linalg.norm(axes @ np.array(c, np.float64)))
+                   for c in ((1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1)))
+    steps = math.ceil(F_MAX * diagonal / grid.voxel_length)
+    half = 0.5 if opts.rounding == "nearest" else 1.0
+    worst = steps * half * 2.0 ** -n
+    if worst <= opts.error_target:
+        return
+    need = _first_bits(lambda b: steps * half * 2.0 ** -b <= opts.error_target, 32)
+    named = f" of {grid.shape_id!r}" if grid.shape_id else ""
+    warnings.warn(
+        f"raycast: error_target={opts.error_target:g} bounds the sampling error only, not the rounding of "
+        f"accumulation_bits={n} ({opts.rounding}): a ray along the grid{named}'s diagonal at the finest step, "
+        f"h/{F_MAX:g}, takes up to {steps} steps, each rounding the buffer by up to "
+        f"{'half of ' if half < 1.0 else ''}2^-{n}: {worst:.3g} in all, above the target (measured at 16 bits on "
+        f"a 48^3 grid at error_target=1/255: 2.64/255 from the float image); "
+        + (f"accumulation_bits={need} keeps it below" if need is not None else "no buffer of up to 32 bits keeps "
+           "it below") + ", or use accumulation_bits=0 (float)", stacklevel=4)
+
+
 def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0), *, scatter=None,
               caches: dict | None = None, with_color: bool | None = None, behind: float = 0.0) -> MarchPlan:
     """The march's pieces for ``opts`` on ``grid``: ``lights`` shade (or scatter, with
@@ -480,6 +512,7 @@ def make_plan(grid: Grid, opts: RaycastOptions, lights=(), view=(0.0, 0.0, 1.0),
     volumes share one compositor, coloured if any of them is). ``behind``: with ``error_target``, the largest
     radiance behind a sample besides this volume's TF (:meth:`VolumeRenderer.behind`)."""
     caches = caches if caches is not None else new_caches()
+    _warn_target_rounding(grid, opts)
     if opts.tf is not None:
         _warn_flushed_opacities(grid, opts)
         if opts.accumulation_bits or (opts.storage_bits and opts.order == "pre"):

@@ -198,3 +198,50 @@ def test_every_gap_of_nested_shells_is_skipped_bit_for_bit(options):
         out[label] = (img.view(np.uint32), float(dr.sum(r.last_steps)[0]))
     assert np.array_equal(out["1"][0], out["off"][0]) and np.array_equal(out["8"][0], out["off"][0])
     assert out["8"][1] < out["1"][1] < out["off"][1], [v[1] for v in out.values()]
+
+
+#: the user's TF with a jump: opacity 0.01 to 0.35 over 1e-4 of the range
+JUMP = "0 0 0 0 0; 0.4 0.1 0.1 0.5 0.01; 0.4001 1 0.7 0.3 0.35; 1 1 1 1 0.4"
+
+
+def _jump_scene():
+    """48^3 clipped blobs in a cube turned 20 degrees about y, the TF with a jump, a perspective camera (48x48)."""
+    T = mi.ScalarTransform4f
+    sensor = {"type": "perspective", "fov": 30,
+              "to_world": T().look_at(origin=[2.2, 1.3, 3.0], target=[0, 0, 0], up=[0, 1, 0]),
+              "film": {"type": "hdrfilm", "width": 48, "height": 48, "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": 1}}
+    return mi.load_dict(grid_scene(_blobs((48, 48, 48), 6, 5, 0.06), sensor=sensor, env=[0.05, 0.06, 0.1],
+                                   integrator={"type": "raycast", "tf": "linear", "tf_points": JUMP},
+                                   to_world=T().rotate([0, 1, 0], 20)))
+
+
+def _fixed_point_shot(scene, bits, target):
+    r = scene.integrator().renderer
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        r.set_options(accumulation_bits=bits, error_target=target, samples_per_voxel=0.5)
+        img = np.array(render(scene, seed=1), np.float64)
+    return img, [str(w.message) for w in said if "takes up to" in str(w.message)]
+
+
+def test_error_target_with_16_bit_fixed_point_warns_where_rounding_can_miss_it():
+    """A user renders the TF-with-a-jump scene at error_target=1/255 with accumulation_bits=16 (the README: "a
+    warning below 16 bits"). Measured 2.59 LSB from the float image at f = 64 (2.64 at 64x64; samples_per_voxel=2
+    at 16 bits: 18.9, a quadrature error), without a word. Now the render warns: a ray along the grid's diagonal
+    takes up to 64 D / h = 5321 steps at h/64, each rounding by up to 2^-17, 0.0406 in all (10.4 LSB), and 20 bits
+    keep it below 1 LSB; at 20 bits no warning, and the image is 0.132 LSB from the float one (met); at 20 bits a
+    target of 0.25 LSB warns again (worst case 0.65 LSB; measured 0.13: met, the estimate is a worst case)."""
+    scene = _jump_scene()
+    r = scene.integrator().renderer
+    r.set_options(samples_per_voxel=64.0, error_target=0.0, accumulation_bits=0)
+    converged = np.array(render(scene, seed=1), np.float64)
+    img, said = _fixed_point_shot(scene, 16, LSB)
+    assert len(said) == 1 and "5321 steps" in said[0] and "accumulation_bits=20 keeps it below" in said[0], said
+    assert np.abs(img - converged)[..., :3].max() > 2 * LSB  # the miss the warning is about
+    img, said = _fixed_point_shot(scene, 20, LSB)
+    assert said == [] and np.abs(img - converged)[..., :3].max() < 0.5 * LSB
+    _, said = _fixed_point_shot(scene, 20, LSB / 4)
+    assert len(said) == 1 and "accumulation_bits=22 keeps it below" in said[0], said
+    _, said = _fixed_point_shot(scene, 24, LSB / 4)
+    assert said == []
