@@ -8,9 +8,10 @@ shells; a fog (opacity <= 0.003); near-opaque samples (0.995); a window TF and a
 targets of 4, 1 and 0.25 LSB in post, pre, Goss, pre-integrated, jitter, back to front and physical mode every
 target held (at most 0.03 LSB; 0.0 where every ray sits at the h/64 clamp, as on the CT), and skipping changed no
 bit of the shell scene. What failed: Phong in post, which the bound does not cover (the README said so, the
-render did not: now a warning, and the miss an xfail below), and fixed point, which warns already; and
-``--raycast error_target=1/255``, as the README writes the target, was refused as "must be a number" alone.
-"""
+render did not: now a warning, and the miss an xfail below); fixed point, which warned below 16 bits, while 16
+bits missed 1/255 by 2.6 LSB against the float image without a word (now the render warns where a ray's steps can
+round by more than the target); and ``--raycast error_target=1/255``, as the README writes the target, was
+refused as "must be a number" alone (now the refusal names the decimal). Measurements: BENCHMARKS.md, review197."""
 
 import warnings
 
