@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import warnings
 from dataclasses import dataclass
 
@@ -206,7 +207,9 @@ OPTIONS: tuple[Option, ...] = (
            "table each), or physical mode without scattering; refused with `levoy` in post, opacity_correction=false, "
            "and a gridvolume with `filter_type=\"nearest\"` or a `wrap_mode` other than `clamp`; with "
            "`accumulation_bits` the bound leaves the buffer's rounding out (a warning below 16 bits: 8 bits "
-           "at 1/255 were 0.15 off, 16 bits 3e-4)",
+           "at 1/255 were 0.15 off, 16 bits 3e-4 on a 16^3 blob; from 16 bits, at the render where a ray's "
+           "64 D/h steps (D the grid's diagonal) can round by more than the target: 16 bits on a 48^3 grid 0.010); "
+           "with `shading=\"phong\"` in post the lighting is not covered either (a warning)",
            lo=1e-6, hi=1.0, zero="uniform", affects=frozenset({"skip"})),
 )
 
@@ -228,6 +231,21 @@ _TF_FIELD = {"tf_lo": "lo", "tf_hi": "hi", "tf_color": "color", "tf_alpha": "alp
 
 def _fail(name: str, what: str, value) -> OptionError:
     return OptionError(f"raycast: '{name}' must be {what} (got {value!r})")
+
+
+_NUMBER = r"(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+#: a number over a number, as "1/255": refused (as Mitsuba's XML <float> refuses it), naming the decimal
+_FRACTION = re.compile(rf"\s*([-+]?{_NUMBER})\s*/\s*({_NUMBER})\s*")
+
+
+def _fraction(value) -> str | None:
+    """A string written as a fraction of two numbers (``"1/255"``, as the README writes error_target's LSB) as
+    the decimal to write in its place (``"0.00392157"``, 6 significant digits: float32 holds about 7), else None
+    (review197: ``--raycast error_target=1/255`` was told only "must be a number")."""
+    m = _FRACTION.fullmatch(value) if isinstance(value, str) else None
+    if m is None or float(m.group(2)) == 0.0:
+        return None
+    return f"{float(m.group(1)) / float(m.group(2)):.6g}"
 
 
 def _points_text(value) -> str:
@@ -338,6 +356,10 @@ def coerce(opt: Option, value):
     except (TypeError, ValueError):
         x = _one_number(value)  # a Dr.Jit value of one entry (mi.Float(0.5), as load_dict passes one through)
         if x is None:
+            decimal = _fraction(value)
+            if decimal is not None and opt.type == "float":
+                raise OptionError(f"raycast: '{name}' must be a number (got {value!r}: a fraction is not read, as "
+                                  f"Mitsuba's XML <float> reads none; write {decimal})") from None
             raise _fail(name, "an integer" if opt.type == "integer" else "a number", value) from None
     if not math.isfinite(x):
         raise _fail(name, "finite", value)
@@ -817,7 +839,17 @@ class RaycastOptions:
                     f"of accumulation_bits={o.accumulation_bits}: each step rounds the buffer by up to half of "
                     f"2^-{o.accumulation_bits}, and the short steps a target asks for add up (8 bits at "
                     "error_target=1/255: 0.15 from the float image, where samples_per_voxel=2 is 0.0067); use "
-                    f"accumulation_bits >= {ROUNDING_WARN_BITS} (16: 3e-4) or error_target=0", stacklevel=4)
+                    f"accumulation_bits >= {ROUNDING_WARN_BITS} (16: 3e-4 on a 16^3 blob; a larger grid's rays "
+                    "round more: the render says where they can miss the target) or error_target=0", stacklevel=4)
+            if o.shading != "none" and o.order == "post":
+                # review197: said in the README only; a user's mesh-shaped medium with diffuse=3 missed 4/255 by
+                # 10.4/255 at 48x48 (a grazing ray's few pixels, where f = 32 is 7.9/255 from f = 64 too at 64x64)
+                warnings.warn(
+                    f"raycast: error_target={o.error_target:g} bounds the quadrature error of the TF's colours and "
+                    f"opacities, not of shading={o.shading!r}'s lighting, which can change faster inside a "
+                    "segment (the normal turns fastest where the data's gradient is small): a few pixels can miss "
+                    "the target (a grazing ray at diffuse=3: 10.4/255 at error_target=4/255). order='pre' lights "
+                    "the voxels before the bound is taken, so there it is covered", stacklevel=4)
         self._check_volume_tf()
 
     def _check_volume_tf(self) -> None:
