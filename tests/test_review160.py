@@ -208,7 +208,11 @@ def test_a_grids_first_gradient_goes_through_ad_and_its_second_is_compact(weight
     slots: a fit that sets new data every step pays nothing for the compact array), the second takes the compacted
     array with the bricks that cannot have an opacity left out (fewer slots than with the skip blocks' bricks alone,
     ``compact_opaque`` off, the third), all within the suite's bound of the first (1e-6 of the largest entry); new
-    data: AD again, then compact."""
+    data: AD again, then compact. (The render marks every sample's brick here, ``MARK_OPACITY`` off: review193's marks
+    of the samples with an opacity leave no brick that ``opaque_bricks`` could drop, tests/test_review193.py.)"""
+    import rcq.march.march as march
+
+    monkeypatch.setattr(march, "MARK_OPACITY", False)
     scene = _scene()
     R = scene.integrator().renderer
     params = mi.traverse(scene)

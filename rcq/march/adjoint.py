@@ -222,6 +222,12 @@ class Replay:
     #: in another order (the sum's rounding: ``tests/test_review150.py`` bounds the difference). The eight scalar
     #: scatter-adds' flush (the packed array off) keeps summing per cell either way: it costs per active lane
     flush_each_sample = True
+    #: with :attr:`flush_each_sample`, the packet is written only by the samples whose value's adjoint dL/dv is not 0
+    #: (review193): their eight shares dL/dv w_k are then all 0 (+-0), and adding them changes no sum but a zero's sign.
+    #: On the MNI scan in TF mode 46.5 % of the replayed samples have a nonzero dL/dv (every sample with opacity 0:
+    #: :func:`rcq.march.march._segment`'s d tau / d v and colour weight are both 0 there) and 65 % lie in a brick with a
+    #: slot: the packet's lanes (and the slot table's gathers) 0.71 of before. False: every active sample writes
+    flush_nonzero = True
     #: tests only, with :attr:`flush_each_sample`: each sample writes its terms' magnitudes (``"abs"``: |dL/dv| times
     #: the corner weights) or ``"count"`` (1 for each corner of nonzero weight) in place of its terms: the scale and
     #: the number of terms of each voxel's sum, for a rounding bound (``tests/test_review150.py``)
@@ -364,6 +370,8 @@ class Replay:
 
             if self._each_sample():
                 flush, magnitude = self._flush, self.term_magnitude
+                # (the magnitudes' count of terms for a rounding bound counts every sample's, as before)
+                nonzero = self.flush_nonzero and magnitude != "count"
 
                 def step_sample(acc, tau, color, cell):
                     base, w = cell[:2]
@@ -374,8 +382,9 @@ class Replay:
                         terms = tuple(dr.abs(t) for t in terms)
                     elif magnitude == "count":
                         terms = tuple(dr.select(wk != 0.0, 1.0, 0.0) for wk in corner_weights(w))
-                    # (inside the march's loop, which masks the scatter with its own active lanes)
-                    flush(base, terms, mi.Bool(True))
+                    # (inside the march's loop, which masks the scatter with its own active lanes; flush_nonzero:
+                    # and with the samples whose shares are not all 0)
+                    flush(base, terms, (gv != 0.0) if nonzero else mi.Bool(True))
                     return new
 
                 return step_sample

@@ -299,6 +299,11 @@ def _next_visit(i, lazy, active, gap_from, gap_to, advance, jump):
 #: point (the code before, review160), its cell computed a second time
 MARK_AHEAD = True
 
+#: a gradient's render marks only the samples with an opacity (review193: not ``alpha <= 0``; the replay's shares of a
+#: sample of opacity 0 are all 0, :attr:`rcq.march.adjoint.Replay.flush_nonzero`), so the compacted array's slots are
+#: the bricks where a sample had an opacity; False: every sample's brick (the code before)
+MARK_OPACITY = True
+
 #: read each segment's value one iteration ahead where the classification allows (tests switch it off)
 READ_AHEAD = True
 
@@ -429,9 +434,10 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             s, e = segments.bounds(j, t0, t1, dt, n, offset)
             length = e - s
             t_mid = 0.5 * (s + e)
-        if mark_ahead:  # (this visit's point's brick, found where its value was read ahead)
+        marked_here = marked  # (this visit's brick, where the march reads ahead: marked moves on below)
+        if mark_ahead and not MARK_OPACITY:  # (this visit's point's brick, found where its value was read ahead)
             mark_store(marked, active)
-        elif mark is not None:  # (the replay's cell is that of this very point: lookup.cell(a + b * t_mid))
+        elif mark is not None and not MARK_OPACITY:  # (the replay's cell is this point's: lookup.cell(a + b * t_mid))
             mark(a + b * t_mid, active)
         v = v_ahead
         i_next = i
@@ -456,6 +462,12 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
                                                     (value_of, v) if ahead else None,
                                                     replay is not None and replay.tf is not None,
                                                     table_depth, partial, (piece, j), clipped)
+        if mark is not None and MARK_OPACITY:  # (the sample's own opacity: where it is 0 the replay writes nothing)
+            lit = active if alpha is None else active & ~(alpha <= 0.0)
+            if mark_ahead:
+                mark_store(marked_here, lit)
+            else:
+                mark(a + b * t_mid, lit)
         if replay_step is not None:
             acc = replay_step(acc, tau, color, after)
         else:
