@@ -8,6 +8,10 @@ sample's brick marked), set around each of the variant's gradients (its kernels 
 
     cd benchmarks && python review193_ab.py --repeats 21 --kernels new old:OLD new2 old2:OLD
     (OLD = rcq.march.adjoint.Replay.flush_nonzero=False,rcq.march.march.MARK_OPACITY=False)
+
+``--case box`` (anywhere among the arguments): ``grad_cost_shaped.py``'s box instead (its 64^3
+absorbing grid in a cube on its own box, physical mode: the replay by cells' packet flush into the bricks' array, no
+marks), the same run.
 """
 
 from __future__ import annotations
@@ -50,9 +54,31 @@ def with_settings(fn, settings: dict):
     return run
 
 
+def load_box(res: int, settings: dict):
+    """``grad_cost_shaped.py``'s box scene and its data's key, the renderer's settings set (``review176_ab.load``'s)."""
+    import mitsuba as mi
+    from grad_cost_shaped import data_key, scene_dict
+
+    scene = mi.load_dict(scene_dict("box", res))
+    renderer = scene.integrator().renderer
+    for k, v in settings.items():
+        if "." not in k:
+            setattr(renderer, k, v)
+    return scene, data_key(scene)
+
+
 if __name__ == "__main__":
     review176_ab.with_globals = with_settings
     import sys
+
+    if "--case" in sys.argv:
+        i = sys.argv.index("--case")
+        case = sys.argv[i + 1]
+        del sys.argv[i:i + 2]
+        if case == "box":
+            review176_ab.load = load_box
+        elif case != "mni":
+            raise SystemExit(f"review193_ab: --case mni or box, not {case!r}")
 
     if not any(a.startswith("--json") for a in sys.argv[1:]):
         sys.argv += ["--json", "results-review193-ab.json"]
