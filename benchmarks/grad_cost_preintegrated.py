@@ -11,10 +11,12 @@ peak resident memory after the forward renders alone and after the gradients (``
 arrays live in it).
 
     python benchmarks/grad_cost_preintegrated.py [--res 256] [--repeats 5]
-        [--adjoint reverse|pieces|lanes|shared|both|M1,M2,...] [--json results-grad-cost-pre.json]
+        [--adjoint auto|reverse|pieces|lanes|shared|both|M1,M2,...] [--json results-grad-cost-pre.json]
 
 ``--adjoint`` names the table adjoints (``tf_adjoint``'s ``method``) to alternate in each child: ``both`` is
-``pieces,lanes`` (review171's comparison), a comma list any of them (review175: ``reverse,pieces``).
+``pieces,lanes`` (review171's comparison), a comma list any of them (review175: ``reverse,pieces``). review191: a
+name with ``/old`` runs it with ``PACKET_SCATTER = False`` (review175's scatter-add per share), and ``#tag`` makes a
+name its own entry (an A/A pair: ``reverse/old,auto,auto#2``).
 """
 
 from __future__ import annotations
@@ -59,13 +61,21 @@ def _scene(res: int, points: int):
 def _modes(adjoint: str) -> list:
     modes = ["pieces", "lanes"] if adjoint == "both" else adjoint.split(",")
     for m in modes:
-        if m not in METHODS:
-            raise SystemExit(f"--adjoint: {m!r} is not one of {', '.join(METHODS)} (or both)")
+        if _method(m)[0] not in METHODS:
+            raise SystemExit(f"--adjoint: {m!r} is not one of {', '.join(METHODS)} (or both; with /old, #tag)")
+    if len(set(modes)) != len(modes):
+        raise SystemExit(f"--adjoint: {adjoint!r} names one twice (tell them apart by #tag: auto,auto#2)")
     return modes
 
 
+def _method(mode: str) -> tuple:
+    """``(method, packet)`` of an ``--adjoint`` name: ``reverse/old#2`` is ``("reverse", False)``."""
+    base = mode.split("#")[0]
+    return base.split("/")[0], not base.endswith("/old")
+
+
 #: tf_adjoint's methods
-METHODS = ("reverse", "pieces", "lanes", "shared")
+METHODS = ("auto", "reverse", "pieces", "lanes", "shared")
 
 
 def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:
@@ -92,13 +102,16 @@ def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:
 
     preintegrate.PreintegrationTable.tf_gradient = timed
     own = []  # (review175) tf_adjoint's own time: tf_gradient's less its wait for the replay's gradient of the table
+    own_cpu = []  # (review191) and the process's CPU seconds in it (all threads: less moved by other jobs' load)
     orig_adjoint = preintegrate.tf_adjoint
 
     def timed_adjoint(*a, **k):
         dr.sync_thread()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = orig_adjoint(*a, **k)
+        dr.sync_thread()
         own.append(time.perf_counter() - t0)
+        own_cpu.append(time.process_time() - c0)
         return out
 
     preintegrate.tf_adjoint = timed_adjoint
@@ -107,33 +120,39 @@ def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:
     peak_forward = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     grads = {}
     for m in modes:  # warm-up of each, their gradients kept
-        preintegrate.TF_ADJOINT = m
+        preintegrate.TF_ADJOINT, preintegrate.PACKET_SCATTER = _method(m)
         grads[m] = gradient(arrays=True)
     fw, gr, ad, ow = [], {m: [] for m in modes}, {m: [] for m in modes}, {m: [] for m in modes}
-    del adj[:], own[:]
+    fw_cpu, gr_cpu, ow_cpu = [], {m: [] for m in modes}, {m: [] for m in modes}
+    del adj[:], own[:], own_cpu[:]
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         forward()
         fw.append(time.perf_counter() - t0)
+        fw_cpu.append(time.process_time() - c0)
         for m in modes:
-            preintegrate.TF_ADJOINT = m
-            t0 = time.perf_counter()
+            preintegrate.TF_ADJOINT, preintegrate.PACKET_SCATTER = _method(m)
+            t0, c0 = time.perf_counter(), time.process_time()
             gradient()
             gr[m].append(time.perf_counter() - t0)
+            gr_cpu[m].append(time.process_time() - c0)
             ad[m].append(sum(adj))
             ow[m].append(sum(own))
-            del adj[:], own[:]
+            ow_cpu[m].append(sum(own_cpu))
+            del adj[:], own[:], own_cpu[:]
     peak_gradient = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     R = scene.integrator().renderer
     table = R.plan(scene).table
     f = statistics.median(fw)
     out = {"points": points or 7, "table_n": table.n, "forward_s": f, "peak_rss_forward_mib": peak_forward,
-           "peak_rss_gradient_mib": peak_gradient, "forward_all": fw}
+           "peak_rss_gradient_mib": peak_gradient, "forward_all": fw, "forward_cpu_s": statistics.median(fw_cpu)}
     for m in modes:
         g = statistics.median(gr[m])
         out[m] = {"gradient_s": g, "ratio": g / f, "table_adjoint_s": statistics.median(ad[m]),
                   "gradient_all": gr[m], "table_adjoint_all": ad[m], "tf_adjoint_s": statistics.median(ow[m]),
-                  "tf_adjoint_all": ow[m]}
+                  "tf_adjoint_all": ow[m], "gradient_cpu_s": statistics.median(gr_cpu[m]),
+                  "ratio_cpu": statistics.median(gr_cpu[m]) / max(out["forward_cpu_s"], 1e-9),
+                  "tf_adjoint_cpu_s": statistics.median(ow_cpu[m]), "tf_adjoint_cpu_all": ow_cpu[m]}
     b = np.concatenate([np.ravel(v) for v in grads[modes[-1]]])
     for m in modes[:-1]:
         a = np.concatenate([np.ravel(v) for v in grads[m]])
@@ -147,9 +166,10 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", default="results-grad-cost-pre.json")
-    ap.add_argument("--adjoint", default="reverse",
-                    help="the table adjoint (rcq.volume.preintegrate.TF_ADJOINT): reverse, pieces or lanes; both: "
-                         "pieces,lanes alternated in one process; a comma list: those alternated")
+    ap.add_argument("--adjoint", default="auto",
+                    help="the table adjoint (rcq.volume.preintegrate.TF_ADJOINT): auto, reverse, shared, pieces or "
+                         "lanes (/old: PACKET_SCATTER False; #tag: another entry); both: pieces,lanes alternated in "
+                         "one process; a comma list: those alternated")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     add_variant(ap)
     args = ap.parse_args(argv)
@@ -168,13 +188,13 @@ def main(argv=None) -> int:
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         r = json.loads(out.strip().splitlines()[-1])
         rows.append(r)
-        for m in METHODS:
-            if m not in r:
-                continue
+        for m in _modes(args.adjoint):
             q = r[m]
             print(f"mni preintegrated, {r['points']}-point TF, table {r['table_n']}, adjoint {m}: forward "
                   f"{r['forward_s']:.3f} s, gradient {q['gradient_s']:.3f} s: {q['ratio']:.2f}x (table adjoint "
-                  f"{q['table_adjoint_s']:.3f} s, tf_adjoint {q['tf_adjoint_s']:.3f} s); peak RSS "
+                  f"{q['table_adjoint_s']:.3f} s, tf_adjoint {q['tf_adjoint_s']:.3f} s; CPU seconds: forward "
+                  f"{r['forward_cpu_s']:.3f}, gradient {q['gradient_cpu_s']:.3f}, {q['ratio_cpu']:.2f}x, tf_adjoint "
+                  f"{q['tf_adjoint_cpu_s']:.3f}); peak RSS "
                   f"{r['peak_rss_forward_mib']:.0f} MiB forward, {r['peak_rss_gradient_mib']:.0f} MiB with gradients",
                   flush=True)
         for k in sorted(r):

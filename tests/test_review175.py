@@ -77,11 +77,11 @@ def test_reverse_adjoint_equals_review171s_pieces_and_review159s_lanes(rng, K, n
 
 
 def test_the_default_is_reverse_and_a_bad_method_is_refused():
-    """TF_ADJOINT is "reverse" (the renderer's tf_gradient takes it); method="fast": ValueError naming the
-    parameter and the three allowed."""
+    """TF_ADJOINT is "auto" (review191: reverse or shared by the whole TF intervals crossed; reverse before; the
+    renderer's tf_gradient takes it); method="fast": ValueError naming the parameter and the allowed."""
     from rcq.volume import preintegrate
 
-    assert preintegrate.TF_ADJOINT == "reverse"
+    assert preintegrate.TF_ADJOINT == "auto"
     tf = _tf(np.random.default_rng(0), 4)
     with pytest.raises(ValueError, match="method must be 'lanes', 'pieces' or 'reverse'"):
         preintegrate.tf_adjoint(tf, 0.0, 1.0, 8, 1.0, dr.full(mi.Float, 1.0, 8 * 8 * 4), None, method="fast")

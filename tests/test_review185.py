@@ -149,7 +149,7 @@ def test_a_bad_method_names_shared_too():
     """method="fast": ValueError naming the parameter and the four allowed (before: three)."""
     from rcq.volume import preintegrate
 
-    assert preintegrate.TF_ADJOINT == "reverse"
+    assert preintegrate.TF_ADJOINT == "auto"  # (review191; "reverse" before)
     tf = _tf(np.random.default_rng(0), 4)
     with pytest.raises(ValueError, match="method must be 'lanes', 'pieces' or 'reverse' .*or 'shared'"):
         preintegrate.tf_adjoint(tf, 0.0, 1.0, 8, 1.0, dr.full(mi.Float, 1.0, 8 * 8 * 4), None, method="fast")

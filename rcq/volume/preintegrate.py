@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 import time
 
 import drjit as dr
@@ -231,7 +232,9 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     pieces' derivatives carried in reverse, :func:`_tf_adjoint_pieces`, review171) or ``"reverse"`` (those pieces
     less the ones of width 0, the opacities' share by one reverse pass per piece, review175) or ``"shared"`` (those
     pieces where they lie in a whole TF interval of the entry summed onto the interval's composite, each carried
-    once per (diagonal, interval), :func:`_tf_adjoint_shared`, review185); None: :data:`TF_ADJOINT`."""
+    once per (diagonal, interval), :func:`_tf_adjoint_shared`, review185) or ``"auto"`` (review191: shared where the
+    entries cross at least :data:`SHARED_FROM` whole TF intervals, :func:`whole_intervals`, else reverse); None:
+    :data:`TF_ADJOINT`."""
     from rcq.optics.transfer import LinearTF
 
     if type(tf) is not LinearTF:
@@ -246,9 +249,11 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     if ent.size == 0:
         return grad_c, grad_a
     method = TF_ADJOINT if method is None else method
-    if method not in ("lanes", "pieces", "reverse", "shared"):
-        raise ValueError(f"tf_adjoint: method must be 'lanes', 'pieces' or 'reverse' (the default) or 'shared' "
-                         f"(got {method!r})")
+    if method not in ("lanes", "pieces", "reverse", "shared", "auto"):
+        raise ValueError(f"tf_adjoint: method must be 'lanes', 'pieces' or 'reverse' or 'shared' or 'auto' (the "
+                         f"default: reverse or shared, by the whole TF intervals the entries cross) (got {method!r})")
+    if method == "auto":
+        method = "shared" if whole_intervals(tf, lo, hi, n, ent) >= SHARED_FROM else "reverse"
     if method == "shared":
         col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
         alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
@@ -294,11 +299,44 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
 #: pieces less those of width 0, counted without evaluating them, the opacities' share by one reverse pass per
 #: piece), ``"pieces"`` (one lane per entry used, :func:`_tf_adjoint_pieces`, review171) or ``"lanes"``
 #: (review159's, one lane per (entry, point), :func:`tf_adjoint`'s own body: the reference); ``"shared"`` (review185,
-#: :func:`_tf_adjoint_shared`: whole intervals once per (diagonal, interval)) is not the default: 0.79 and 0.88 of
-#: reverse's time with the MNI scan's 64-point TF, 3.8 and 1.6 times it with its 7-point one (BENCHMARKS.md review185)
-TF_ADJOINT = "reverse"
+#: :func:`_tf_adjoint_shared`: whole intervals once per (diagonal, interval)): 0.79 and 0.88 of reverse's time with
+#: the MNI scan's 64-point TF, 3.8 and 1.6 times it with its 7-point one (BENCHMARKS.md review185); ``"auto"`` (the
+#: default, review191): ``"shared"`` where the entries used cross at least :data:`SHARED_FROM` whole TF intervals
+#: (:func:`whole_intervals`), else ``"reverse"``
+TF_ADJOINT = "auto"
+#: (review191) the whole TF intervals the entries used must cross for ``method="auto"`` to take ``"shared"``: its
+#: time less reverse's, measured on the MNI scan's adjoints (CPU seconds, 7 to 128 points, tables 256 to 2048; a
+#: least-squares line through the five), is about 61 ms less 87 ns per whole interval crossed, 0 at 0.7 M: from
+#: +38 ms at 35 k (16 points) and +33 ms at 0.30 M (32 points) to -78 ms at 1.8 M (64 points) and -525 ms at
+#: 6.7 M (128 points); 1 M leaves a margin to reverse, the default before (BENCHMARKS.md review191)
+SHARED_FROM = 1_000_000
+#: (review191) :func:`_carry_pieces` with the reverse pass writes a piece's four shares of a point (3 colours, the
+#: opacity) as one packet scatter-add (:func:`_hat_scatter_points`); False: a scatter-add per share
+#: (:func:`_hat_scatter`, review175's)
+PACKET_SCATTER = True
 #: The most pieces :func:`_tf_adjoint_pieces` records at once (8 floats each)
 PIECES_AT_ONCE = 1 << 22
+
+
+def whole_intervals(tf, lo: float, hi: float, n: int, ent) -> int:
+    """How many whole TF intervals the table's entries ``ent`` (row-major indices) cross between their two values
+    (review191): per entry, the TF's breaks past its first value s_f up to its last s_b in ray order (as
+    :func:`_entries` makes them, float32: rising s_f < x <= s_b, falling s_b <= x < s_f; a break at s_f is behind
+    the walk's start, :func:`_breaks_behind`) less one, at least 0: the intervals :func:`_walk_shared` takes whole,
+    summed onto their composites in place of walking their pieces (it takes fewer where a composite is not finite,
+    where its depth ends the entry early or a quotient (x - s_f) / d rounds past 1: an estimate for
+    :data:`SHARED_FROM`; the MNI scan's adjoints: 1.2 times the walk's count at 16 to 128 points). By the n grid
+    values' break counts, NumPy (2.5 ms for the 272 k entries of the 64-point TF's table of 1024)."""
+    x = np.asarray(tf.points[:, 0], np.float32)
+    step = np.float32((hi - lo) / max(n - 1, 1))
+    v = np.float32(lo) + np.arange(n, dtype=np.float32) * step
+    below = np.searchsorted(x, v, "left").astype(np.int32)  # breaks < v
+    at_most = np.searchsorted(x, v, "right").astype(np.int32)  # breaks <= v
+    e = np.asarray(ent).astype(np.int32 if n * n < 2**31 else np.int64)
+    i = e // n  # s_f's
+    j = e - i * n  # s_b's
+    crossed = np.where(i < j, at_most[j] - at_most[i], below[i] - below[j])
+    return int(np.maximum(crossed - 1, 0).sum(dtype=np.int64))
 
 
 def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes, reverse=False):
@@ -555,9 +593,11 @@ def _carry_pieces(tf, length_over_h, substeps, u, u_next, q, T, g_l, coef_tau, s
         k_3, k1_3, t_3, rc3, ra3 = tf.lookup_arrays(v3, C0, A0)
         c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
         c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+    packet = reverse and PACKET_SCATTER
     if reverse:  # the colours' share below from the reverse pass's own primal (one kernel for both)
-        w_a, w_b, scale, bad = _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau,
-                                                  (k_1, k1_1, t_1), (k_3, k1_3, t_3), grad_a)
+        w_a, w_b, scale, bad, g1, g3 = _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau,
+                                                          (k_1, k1_1, t_1), (k_3, k1_3, t_3),
+                                                          None if packet else grad_a)
     else:
         with dr.suspend_grad():
             _, _, _, w_a, w_b, scale = _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq)
@@ -565,17 +605,29 @@ def _carry_pieces(tf, length_over_h, substeps, u, u_next, q, T, g_l, coef_tau, s
         # colours: P = scale ((1.5 w_a - 0.5 w_b) c_1 + (1.5 w_b - 0.5 w_a) c_3), c the hats' sum where not clipped
         f1 = T * scale * (1.5 * w_a - 0.5 * w_b)
         f3 = T * scale * (1.5 * w_b - 0.5 * w_a)
+        shares = []
         for ch in range(3):
             if reverse:
                 v1, v3 = [dr.select((rc[ch] > 0.0) & (rc[ch] <= 1.0), g_l[ch] * f, 0.0) for rc, f in ((rc1, f1),
                                                                                                    (rc3, f3))]
-                _hat_scatter(grad_c, ch * K, v1, v3, (k_1, k1_1, t_1), (k_3, k1_3, t_3))
+                if packet:
+                    shares.append((v1, v3))
+                else:
+                    _hat_scatter(grad_c, ch * K, v1, v3, (k_1, k1_1, t_1), (k_3, k1_3, t_3))
                 continue
             for kk, kk1, tt, f, rc in ((k_1, k1_1, t_1, f1, rc1), (k_3, k1_3, t_3, f3, rc3)):
                 m = (rc[ch] > 0.0) & (rc[ch] <= 1.0)
                 val = g_l[ch] * f
                 dr.scatter_add(grad_c, mi.Float64(val * (1.0 - tt)), ch * K + kk, m)
                 dr.scatter_add(grad_c, mi.Float64(val * tt), ch * K + kk1, m & (kk1 != kk))
+        if packet:  # (review191) the four shares of a point (3 colours, the opacity) as one packet
+            shares.append((g1, g3))
+            acc = _hat_scatter_points(K, shares, (k_1, k1_1, t_1), (k_3, k1_3, t_3))
+            dr.eval(acc, bad)  # (one kernel: bad read after acc's gather was the reverse pass again)
+            i = dr.arange(mi.UInt32, 3 * K)
+            dr.scatter_add(grad_c, dr.gather(mi.Float64, acc, 4 * (i % K) + i // K), i)
+            dr.scatter_add(grad_a, dr.gather(mi.Float64, acc, 4 * dr.arange(mi.UInt32, K) + 3),
+                           dr.arange(mi.UInt32, K))
         dr.eval(grad_c, grad_a, bad if reverse else None)
 
     def hat(k, k1, t, P):
@@ -728,9 +780,13 @@ def _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq
             C += T * dr.gather(mi.Color3f, Cq, kq)
             tau += dr.gather(mi.Float, Tq, kq)
             T *= dr.gather(mi.Float, Eq, kq)
-            for ch in range(3):
-                dr.scatter_add(acc[ch], mi.Float64(T_before * gC[ch]), kq)
-            dr.scatter_add(acc[3], mi.Float64(dr.dot(gC, C)), kq)
+            if dr.hint(len(acc) == 1, mode="scalar"):  # (review191) one packet of 4 per lane: acc point-major
+                share = _packet64(*[mi.Float64(T_before * gC[ch]) for ch in range(3)], mi.Float64(dr.dot(gC, C)))
+                dr.scatter_reduce(dr.ReduceOp.Add, acc[0], share, kq, mode=_packet_mode())
+            else:
+                for ch in range(3):
+                    dr.scatter_add(acc[ch], mi.Float64(T_before * gC[ch]), kq)
+                dr.scatter_add(acc[3], mi.Float64(dr.dot(gC, C)), kq)
         k_last = kq
         u = (xb - s_f) / d
         ib += 1
@@ -775,7 +831,8 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
         good = _composites_finite(tf, lo, hi, n, length_over_h, substeps, C0, A0)
         dr.eval(Cq, Eq, Tq, good)
     lanes_c = (2 * n - 1) * (K + 1)
-    acc = [dr.zeros(mi.Float64, lanes_c) for _ in range(4)]  # A (3) and sum g_C . C_after, per composite lane
+    # A (3) and sum g_C . C_after, per composite lane (PACKET_SCATTER: one array, 4 per lane)
+    acc = [dr.zeros(mi.Float64, 4 * lanes_c)] if PACKET_SCATTER else [dr.zeros(mi.Float64, lanes_c) for _ in range(4)]
     diff = dr.zeros(mi.Float64, lanes_c + 1)  # B's per-entry part, as a difference array
     counts = np.zeros(ent.size, np.int64)
     for start in range(0, ent.size, int(lanes)):
@@ -790,6 +847,8 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
         _shared_block(tf, lo, hi, n, length_over_h, substeps, ent[start:stop], counts[start:stop], G, Gt, C0, A0,
                       Cq, Eq, Tq, good, acc, diff, grad_c, grad_a)
         start = stop
+    if len(acc) == 1:
+        acc = [dr.gather(mi.Float64, acc[0], 4 * dr.arange(mi.UInt32, lanes_c) + ch) for ch in range(4)]
     B_np = np.array(acc[3], np.float64) + np.cumsum(np.array(diff, np.float64))[:lanes_c]
     # the composite lanes some entry crossed whole
     with dr.suspend_grad():
@@ -914,8 +973,10 @@ def _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau,
     h_1(p) + \partial L_i/\partial r_3 h_3(p)` is the forward passes' tangent :math:`\epsilon\,(h_1(p), h_3(p))`
     (review171), one pass in place of two to four. Returns ``(w_a, w_b, scale, bad)``: the piece's weights
     (detached: the colours' share) and where the pass was not finite, whose pieces add nothing here (the forward
-    passes take them, dropping what is not finite point by point as review171's). ``forward_also`` (a mask per
-    piece, or None): pieces left to the forward passes besides (a test's: the MNI scan's pieces are all finite)."""
+    passes take them, dropping what is not finite point by point as review171's), and the two shares, 0 there
+    (``grad_a`` None: not scattered here, :func:`_hat_scatter_points` takes them with the colours'). ``forward_also``
+    (a mask per piece, or None): pieces left to the forward passes besides (a test's: the MNI scan's pieces are all
+    finite)."""
     k_1, k1_1, t_1 = at1
     k_3, k1_3, t_3 = at3
     with dr.resume_grad():
@@ -929,8 +990,10 @@ def _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau,
     ok = dr.isfinite(g1) & dr.isfinite(g3)
     if forward_also is not None:
         ok &= ~forward_also
-    _hat_scatter(grad_a, 0, dr.select(ok, g1, 0.0), dr.select(ok, g3, 0.0), at1, at3)
-    return w_a, w_b, scale, ~ok
+    g1, g3 = dr.select(ok, g1, 0.0), dr.select(ok, g3, 0.0)
+    if grad_a is not None:
+        _hat_scatter(grad_a, 0, g1, g3, at1, at3)
+    return w_a, w_b, scale, ~ok, g1, g3
 
 
 def _hat_scatter(target, base, v1, v3, at1, at3):
@@ -948,6 +1011,45 @@ def _hat_scatter(target, base, v1, v3, at1, at3):
     dr.scatter_add(target, mi.Float64(v1 * t_1) + dr.select(same, w3, 0.0), base + k1_1, k1_1 != k_1)
     dr.scatter_add(target, w1, base + k_3, ~same)
     dr.scatter_add(target, w3, base + k1_3, ~same & (k1_3 != k_3))
+
+
+def _packet_mode():
+    """The packet scatter-adds' mode: LLVM ``Expand`` (Dr.Jit writes packets only to per-thread copies there, as
+    :func:`rcq.march.adjoint.packet_mode`), elsewhere ``Auto``."""
+    return dr.ReduceMode.Expand if dr.backend_v(mi.Float) == dr.JitBackend.LLVM else dr.ReduceMode.Auto
+
+
+def _packet64(*values):
+    """The float64 values as one packet (``ArrayXf64`` of the variant's backend)."""
+    return sys.modules[mi.Float64.__module__].ArrayXf64(*values)
+
+
+def _hat_scatter_points(K, shares, at1, at3):
+    """:func:`_hat_scatter` of the four shares of a piece (``shares``: ``(v1, v3)`` of the colours r, g, b and
+    the opacity) by one packet scatter-add of 4 float64 per point (review191), into a point-major (K, 4) array,
+    returned (not evaluated; its caller adds it to ``grad_c`` and ``grad_a``): per piece 2 packets where both quarter
+    points read the same two points, not 8 scatter-adds (2 a share), whose float64 writes were a fifth of the
+    reverse pass's time (measured: 8 single scatter-adds of 2.35 M pieces into 64 points 69 ms of CPU, 2 packets
+    of 4 12 ms). The same float64 terms (a share taken to float64 before the two quarter points' are added, a
+    point k1 = k's 0 in place of a masked write), so the sums differ from :func:`_hat_scatter`'s by their order
+    alone."""
+    k_1, k1_1, t_1 = at1
+    k_3, k1_3, t_3 = at3
+    same = (k_3 == k_1) & (k1_3 == k1_1)
+    mode = _packet_mode()
+    lo1, hi1, lo3, hi3 = [], [], [], []
+    for v1, v3 in shares:
+        w1, w3 = mi.Float64(v3 * (1.0 - t_3)), mi.Float64(v3 * t_3)
+        lo1.append(mi.Float64(v1 * (1.0 - t_1)) + dr.select(same, w1, 0.0))
+        hi1.append(mi.Float64(v1 * t_1) + dr.select(same, w3, 0.0))
+        lo3.append(w1)
+        hi3.append(w3)
+    acc = dr.zeros(mi.Float64, 4 * K)
+    dr.scatter_reduce(dr.ReduceOp.Add, acc, _packet64(*lo1), k_1, mode=mode)
+    dr.scatter_reduce(dr.ReduceOp.Add, acc, _packet64(*hi1), k1_1, k1_1 != k_1, mode=mode)
+    dr.scatter_reduce(dr.ReduceOp.Add, acc, _packet64(*lo3), k_3, ~same, mode=mode)
+    dr.scatter_reduce(dr.ReduceOp.Add, acc, _packet64(*hi3), k1_3, ~same & (k1_3 != k_3), mode=mode)
+    return acc
 
 
 def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp, opacity):
