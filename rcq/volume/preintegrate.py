@@ -210,9 +210,9 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     r"""``(grad_color, grad_alpha)`` (NumPy, (K, 3) and (K,)): the table's adjoint carried to the linear TF's
     control points, :math:`\partial\mathcal{L}/\partial\theta_p = \sum_e g_e\,\partial E_e/\partial\theta_p
     + g_{\tau,e}\,\partial\tau_e/\partial\theta_p`, for ``g`` (``mi.Float``, 4 per entry, row-major: the loss's
-    derivative by each entry's (C_r, C_g, C_b, alpha), what a replay accumulated into the table) and ``g_tau``
-    (1 per entry, by its optical depth; None: 0). ``color``, ``alpha``: the arrays the derivative is taken at
-    (default the TF's points, float32).
+    derivative by each entry's (C_r, C_g, C_b, alpha), what a replay accumulated into the table; or a NumPy array
+    of them) and ``g_tau`` (1 per entry, by its optical depth; None: 0). ``color``, ``alpha``: the arrays the
+    derivative is taken at (default the TF's points, float32).
 
     The build is a symbolic loop, which Dr.Jit differentiates in forward mode only, so the transpose is taken
     by directions, each a lane of a build of the table's own pieces (:func:`_build_table_linear`): a lane is an
@@ -241,9 +241,12 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
         raise TypeError(f"tf_adjoint: a linear TF (got {type(tf).__name__})")
     pts = tf.points
     K = pts.shape[0]
-    G = np.array(g, np.float32).reshape(n * n, 4)
-    Gt = None if g_tau is None else np.array(g_tau, np.float32).ravel()
-    used = np.any(G != 0.0, axis=1) if Gt is None else np.any(G != 0.0, axis=1) | (Gt != 0.0)
+    G = np.asarray(g, np.float32).reshape(n * n, 4)
+    Gt = None if g_tau is None else np.asarray(g_tau, np.float32).ravel()
+    # (review191) an entry's four "!= 0" bytes read as one uint32: 2.5 times np.any(axis=1)'s speed, the same mask
+    used = (G != 0.0).view(np.uint32).ravel() != 0
+    if Gt is not None:
+        used |= Gt != 0.0
     ent = np.flatnonzero(used)
     grad_c, grad_a = np.zeros((K, 3)), np.zeros(K)
     if ent.size == 0:
@@ -1817,8 +1820,9 @@ class PreintegrationTable:
         gc, ga = np.zeros((K, 3)), np.zeros(K)
         block, block_t = self.n * self.n * 4, self.n * self.n
         for k, length in enumerate(self._tf_lengths()):
-            c, a = tf_adjoint(self.tf, self.lo, self.hi, self.n, length, mi.Float(g[k * block:(k + 1) * block]),
-                              None if gt is None else mi.Float(gt[k * block_t:(k + 1) * block_t]), self.substeps,
+            # (review191: the NumPy slices as they are; mi.Float of them was copied back to NumPy by tf_adjoint)
+            c, a = tf_adjoint(self.tf, self.lo, self.hi, self.n, length, g[k * block:(k + 1) * block],
+                              None if gt is None else gt[k * block_t:(k + 1) * block_t], self.substeps,
                               color=color, alpha=alpha)
             gc += c
             ga += a
