@@ -974,7 +974,7 @@ def _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau,
     each element's adjoint is its own piece's), each scatter-added to the two points its interpolant reads (``at1``,
     ``at3``: their ``(k, k1, t)``) by its hat weights 1 - t and t: point p's share :math:`\partial L_i/\partial r_1
     h_1(p) + \partial L_i/\partial r_3 h_3(p)` is the forward passes' tangent :math:`\epsilon\,(h_1(p), h_3(p))`
-    (review171), one pass in place of two to four. Returns ``(w_a, w_b, scale, bad)``: the piece's weights
+    (review171), one pass in place of two to four. Returns ``(w_a, w_b, scale, bad, g1, g3)``: the piece's weights
     (detached: the colours' share) and where the pass was not finite, whose pieces add nothing here (the forward
     passes take them, dropping what is not finite point by point as review171's), and the two shares, 0 there
     (``grad_a`` None: not scattered here, :func:`_hat_scatter_points` takes them with the colours'). ``forward_also``
@@ -1033,8 +1033,8 @@ def _hat_scatter_points(K, shares, at1, at3):
     returned (not evaluated; its caller adds it to ``grad_c`` and ``grad_a``): per piece 2 packets where both quarter
     points read the same two points, not 8 scatter-adds (2 a share), whose float64 writes were a fifth of the
     reverse pass's time (measured: 8 single scatter-adds of 2.35 M pieces into 64 points 69 ms of CPU, 2 packets
-    of 4 12 ms). The same float64 terms (a share taken to float64 before the two quarter points' are added, a
-    point k1 = k's 0 in place of a masked write), so the sums differ from :func:`_hat_scatter`'s by their order
+    of 4 12 ms). The same float64 terms and masks (a share taken to float64 before the two quarter points' are
+    added; k1 = k, the last point, masked out), so the sums differ from :func:`_hat_scatter`'s by their order
     alone."""
     k_1, k1_1, t_1 = at1
     k_3, k1_3, t_3 = at3
