@@ -288,6 +288,11 @@ PHASE_XML_NAMES = {"RayleighPhaseFunction": "rayleigh", "SGGXPhaseFunction": "sg
                    "IsotropicPhaseFunction": "isotropic"}
 
 
+#: several media's gradient plan: the environment's shadow rays walked through the plan's exit, every volume's attached
+#: grid (review196); False: the scene's own exit, detached (the code before: the other media's pieces of a sky's
+#: shadow ray took no gradient)
+ENV_PLAN_EXIT = True
+
 #: the largest relative error of a ray's single scattering (the quadrature's, :func:`scatter_step_error`) that
 #: raycast renders without a warning
 SCATTER_ERROR_TARGET = 0.005
@@ -1373,8 +1378,12 @@ class VolumeRenderer:
         f_shadow = min(opts.shadow_samples_per_voxel, opts.samples_per_voxel)
         seed = ray_seed(sampler, active) if seed is None else seed
         draw = env_draw(scene.environment(), sc.g, opts.env_samples, seed, active)
+        # the environment's shadow rays leave as the plan's light shadows do: several media's gradient plan walks
+        # them through every volume's attached grid (review196: the scene's own exit here left the other media's
+        # pieces out of the reverse gradient, a medium's 0.3 to 0.5 % off where another scattered the sky)
+        exit = getattr(plan.source, "exit", sc.exit) if ENV_PLAN_EXIT and isinstance(sc.exit, MediaExit) else sc.exit
         source = with_environment(plan.source, grid, draw, sc.albedo,
-                                  dr.opaque(mi.Float, grid.voxel_length / f_shadow), sc.exit, sc.medium, sc.albedo_ad,
+                                  dr.opaque(mi.Float, grid.voxel_length / f_shadow), exit, sc.medium, sc.albedo_ad,
                                   sc.exact)
         return dataclasses.replace(plan, source=source)
 

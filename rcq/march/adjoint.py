@@ -354,6 +354,11 @@ class Replay:
                 """dL/dv of the sample's trilinear value v (``cell``: what ``_segment`` gives by cells)."""
                 dtau_dv = cell[2]
                 w_tau = -dT * T_N  # physical mode without colour: dL/dtau = -dT T_N
+                if color is None and dC is not None and getattr(new, "C", None) is not None and ABSORBER_REST:
+                    # an absorbing volume's sample in a coloured state (several media): it dims the colour
+                    # composited behind it, R_i (review196)
+                    rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
+                    return (w_tau - dr.sum(dC * rest)) * dtau_dv
                 if color is not None and dC is not None:
                     # TF mode: dL/dv = w_tau dtau/dv + w_c . dc/dv with the weights of step() below
                     rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
@@ -400,6 +405,11 @@ class Replay:
             with dr.resume_grad():
                 if color is not None and dC is not None:
                     w_tau, w_c = segment_weights(self, acc, new, tau_d, color_d)
+                elif dC is not None and getattr(new, "C", None) is not None and ABSORBER_REST:
+                    # an absorbing volume's segment in a coloured state (several media: a medium of albedo 0
+                    # before one that scatters): c_i = 0, and it dims the colour composited behind it, R_i
+                    # (review196: that term was left out, the gradient of such a medium 2.3 % off)
+                    w_tau, w_c = segment_weights(self, acc, new, tau_d, mi.Color3f(0.0))[0], None
                 else:
                     w_tau, w_c = -dT * T_N, None
                 surrogate = w_tau * dr.minimum(tau, TAU_MAX)
@@ -412,6 +422,12 @@ class Replay:
             return new
 
         return step
+
+
+#: an absorbing volume's segment (no colour) in a coloured state, several media's replay: its depth's weight takes
+#: the colour composited behind it, -dC . R_i (review196); False: -dT T_N alone (the code before, which left the
+#: dimming of the colour behind out of the gradient of a medium of albedo 0 in front of one that scatters)
+ABSORBER_REST = True
 
 
 #: the most memory (bytes) the packed corner array of :meth:`Replay.by_cells` may take, with the LLVM

@@ -640,6 +640,7 @@ def make_source(grid: Grid, lights, albedo: float, g: float, dt, exit: ShapeExit
         _albedo_backward(albedo_ad, x, w_c, K)
 
     source.backward = backward
+    source.exit = exit  # (the environment's shadow rays leave the same way: with_environment, review196)
     return source
 
 
@@ -839,4 +840,5 @@ def with_environment(source, grid: Grid, draw, albedo: float, dt,
         _albedo_backward(albedo_ad, x, w_c, K)
 
     env_source.backward = backward
+    env_source.exit = exit
     return env_source
