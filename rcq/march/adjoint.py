@@ -354,11 +354,6 @@ class Replay:
                 """dL/dv of the sample's trilinear value v (``cell``: what ``_segment`` gives by cells)."""
                 dtau_dv = cell[2]
                 w_tau = -dT * T_N  # physical mode without colour: dL/dtau = -dT T_N
-                if color is None and dC is not None and getattr(new, "C", None) is not None and ABSORBER_REST:
-                    # an absorbing volume's sample in a coloured state (several media): it dims the colour
-                    # composited behind it, R_i (review196)
-                    rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
-                    return (w_tau - dr.sum(dC * rest)) * dtau_dv
                 if color is not None and dC is not None:
                     # TF mode: dL/dv = w_tau dtau/dv + w_c . dc/dv with the weights of step() below
                     rest = mi.Color3f(0.0) if drop_rest else (C_N - new.C) - (C_N_err - new.C_err)
@@ -408,7 +403,8 @@ class Replay:
                 elif dC is not None and getattr(new, "C", None) is not None and ABSORBER_REST:
                     # an absorbing volume's segment in a coloured state (several media: a medium of albedo 0
                     # before one that scatters): c_i = 0, and it dims the colour composited behind it, R_i
-                    # (review196: that term was left out, the gradient of such a medium 2.3 % off)
+                    # (review196: that term was left out, the gradient of such a medium 2.3 to 21 % off; the
+                    # replay by cells, one volume's physical absorption, has no colour)
                     w_tau, w_c = segment_weights(self, acc, new, tau_d, mi.Color3f(0.0))[0], None
                 else:
                     w_tau, w_c = -dT * T_N, None
