@@ -409,6 +409,12 @@ class Replay:
             with dr.resume_grad():
                 if color is not None and dC is not None:
                     w_tau, w_c = segment_weights(self, acc, new, tau_d, color_d)
+                elif dC is not None and getattr(new, "C", None) is not None and ABSORBER_REST:
+                    # an absorbing volume's segment in a coloured state (several media: a medium of albedo 0
+                    # before one that scatters): c_i = 0, and it dims the colour composited behind it, R_i
+                    # (review196: that term was left out, the gradient of such a medium 2.3 to 21 % off; the
+                    # replay by cells, one volume's physical absorption, has no colour)
+                    w_tau, w_c = segment_weights(self, acc, new, tau_d, mi.Color3f(0.0))[0], None
                 else:
                     w_tau, w_c = -dT * T_N, None
                 surrogate = w_tau * dr.minimum(tau, TAU_MAX)
@@ -421,6 +427,12 @@ class Replay:
             return new
 
         return step
+
+
+#: an absorbing volume's segment (no colour) in a coloured state, several media's replay: its depth's weight takes
+#: the colour composited behind it, -dC . R_i (review196); False: -dT T_N alone (the code before, which left the
+#: dimming of the colour behind out of the gradient of a medium of albedo 0 in front of one that scatters)
+ABSORBER_REST = True
 
 
 #: the most memory (bytes) the packed corner array of :meth:`Replay.by_cells` may take, with the LLVM
