@@ -5,7 +5,7 @@ voxel's position checked against the file's own physical coordinates, computed h
 definition (DICOM PS3.3 C.7.6.2.1.1, nibabel's qform/sform rule, the NRRD and MetaIO specifications), not
 through rcq."""
 
-import os
+import re
 import warnings
 
 import numpy as np
@@ -447,30 +447,29 @@ def test_an_enhanced_multiframe_ct_of_unequal_frame_gaps_is_refused_not_misplace
 # a TIFF stack
 
 
-@pytest.mark.parametrize(("tags", "said"), [
-    ({"dpi": (254, 127)}, r"resolution tags give 0\.1 x 0\.2 mm a pixel \(254 x 127 pixels per inch\).*"
-                          r"--spacing 0\.1,0\.2,Z \(Z: the slices' spacing, mm, which the file does not give\)"),
+@pytest.mark.parametrize(("tags", "said", "spacing"), [
+    ({"dpi": (254, 127)}, r"resolution tags give 0\.1 x 0\.2 mm a pixel \(254 x 127 pixels per inch\): 1 mm taken "
+                          r"for its z voxel size; give --spacing 0\.1,0\.2,Z", (0.1, 0.2, 1.0)),
     ({"resolution": 50.0, "resolution_unit": 3}, r"resolution tags give 0\.2 x 0\.2 mm a pixel \(50 x 50 pixels "
-                                                 r"per cm\).*--spacing 0\.2,0\.2,Z"),
+                                                 r"per cm\).*--spacing 0\.2,0\.2,Z", (0.2, 0.2, 1.0)),
     # ImageJ's hyperstack: pixels per unit (its description's unit=micron), the slices' spacing= in that unit
     ({"resolution": 2.0, "resolution_unit": 1,
-      "description": "ImageJ=1.54f\nimages=4\nslices=4\nunit=micron\nspacing=2.5\n"},
-     r"0\.0005 x 0\.0005 mm a pixel \(2 x 2 pixels per micron\), slices 0\.0025 mm apart \(ImageJ's spacing\).*"
-     r"--spacing 0\.0005,0\.0005,0\.0025"),
-    ({}, r"no resolution tags.*--spacing X,Y,Z"),
+      "description": "ImageJ=1.54f\nimages=4\nslices=4\nunit=micron\nspacing=2.5\n"}, None, (0.0005, 0.0005, 0.0025)),
+    ({}, r"no resolution tags: its pixel size is not in the file: 1 mm taken for its x, y, z voxel size; give "
+         r"--spacing X,Y,Z", (1.0, 1.0, 1.0)),
 ])
-def test_a_tiff_stack_is_refused_saying_its_pixel_size_and_how_to_render_it(tmp_path, tags, said):
-    """A microscopist's or a scanner's TIFF stack (4 pages of 6 x 5 uint16), its resolution tags written by
-    the tool it came from (254 x 127 dpi; 50 per cm; ImageJ's 2 pixels per micron and spacing=2.5);
-    ``read_scan(stack.tif)``. Before: "not a known format; it is a TIFF image: rcq does not read TIFF:
-    write the stack as NRRD or NIfTI ... or as .npy (rcq render stack.npy --spacing X,Y,Z)", the file's own
-    pixel size not said. Now the refusal names its pages and pixels, the pixel size its resolution tags give
-    in mm (25.4 / 254 = 0.1 mm; 10 / 50 = 0.2 mm; 1e-3 / 2 = 0.0005 mm, ImageJ's 2.5 micron slices 0.0025
-    mm), and the commands that save it as .npy and render it at that spacing; the .npy so saved reads
-    with the stack's voxel (x=2, y=1, z=3) where it was."""
+def test_a_tiff_stack_is_read_at_the_pixel_size_its_tags_give(tmp_path, tags, said, spacing):
+    """A microscopist's or a scanner's TIFF stack (4 pages of 6 x 5 uint16, written by Pillow), its resolution
+    tags written by the tool it came from (254 x 127 dpi; 50 per cm; ImageJ's 2 pixels per micron and
+    spacing=2.5); ``read_scan(stack.tif)``. Before review198: refused, naming the pixel size and the commands
+    that save it as .npy. Now it is read: the voxels (Z, Y, X) as the pages hold them (voxel x=2, y=1, z=3 is
+    page 3's row 1, column 2), at the pixel size the tags give in mm (25.4 / 254 = 0.1 mm, 25.4 / 127 = 0.2;
+    10 / 50 = 0.2 mm; 1e-3 / 2 = 0.0005 mm, ImageJ's 2.5 micron slices 0.0025 mm); an axis none gives is 1 mm,
+    with a warning naming --spacing; ``spacing=`` given wins over the file's."""
+    import warnings
+
     from PIL import Image
 
-    from rcq.errors import SceneError
     from rcq.io.readers import read_scan
 
     vol = np.arange(4 * 5 * 6, dtype=np.uint16).reshape(4, 5, 6)
@@ -484,21 +483,18 @@ def test_a_tiff_stack_is_refused_saying_its_pixel_size_and_how_to_render_it(tmp_
     if "dpi" in tags:
         extra["dpi"] = tags["dpi"]
     pages[0].save(str(path), save_all=True, append_images=pages[1:], **extra)
-    with pytest.raises(SceneError, match=r"'[^']*stack\.tif'.*a TIFF stack of 4 pages of 6x5 pixels.*" + said) as err:
-        read_scan(str(path))
-    # the command given, run: its .npy holds the stack indexed [x, y, z]
-    command = str(err.value).split("np.save(")[1].split("), then")[0]
-    import imageio.v3  # noqa: F401  (the command's own imports)
-    import numpy
-
-    cwd = os.getcwd()
-    os.chdir(tmp_path)
-    try:
-        eval("numpy.save(" + command + ")", {"numpy": numpy, "imageio": imageio})  # noqa: S307
-    finally:
-        os.chdir(cwd)
-    arr = np.load(tmp_path / "stack.npy")
-    assert arr.shape == (6, 5, 4) and arr[2, 1, 3] == vol[3, 1, 2]
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        scan = read_scan(str(path))
+    said_now = [str(w.message) for w in record]
+    if said is None:
+        assert not said_now, said_now
+    else:
+        assert len(said_now) == 1 and re.search(said, said_now[0]), said_now
+    assert scan.data.shape == (4, 5, 6) and scan.data.dtype == np.uint16 and scan.data[3, 1, 2] == vol[3, 1, 2]
+    np.testing.assert_allclose(scan.spacing, spacing, rtol=1e-12)
+    assert scan.origin.tolist() == [0, 0, 0] and scan.direction.tolist() == np.eye(3).tolist()
+    assert read_scan(str(path), spacing=(0.3, 0.4, 0.5)).spacing.tolist() == [0.3, 0.4, 0.5]
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -154,24 +154,28 @@ _OME = ('<?xml version="1.0" encoding="UTF-8"?><OME xmlns="http://www.openmicros
         'PhysicalSizeZUnit="nm"/></Image></OME>')
 
 
-def test_an_ome_tiff_is_refused_saying_the_voxel_size_its_ome_xml_gives(tmp_path):
+def test_an_ome_tiff_is_read_at_the_voxel_size_its_ome_xml_gives(tmp_path):
     """A microscopist's OME-TIFF (tifffile's ``imwrite('s.ome.tif', a, metadata={'PhysicalSizeX': 0.5, ...})``,
     Bio-Formats, Fiji), 4 pages of 6 x 5 uint16, its voxel size in the OME-XML description only (tifffile
     writes no resolution tags beside it): PhysicalSizeX 0.5 and Y 0.25 (OME's default unit, um: 0.0005 and
     0.00025 mm), Z 2000 nm (0.002 mm); ``read_scan('s.ome.tif')``. Before: "no resolution tags: its pixel
-    size is not in the file ... --spacing X,Y,Z". Now "its OME-XML gives 0.0005 x 0.00025 x 0.002 mm a voxel"
-    and the command's ``--spacing 0.0005,0.00025,0.002``."""
+    size is not in the file ... --spacing X,Y,Z"; then (review122) refused, "its OME-XML gives 0.0005 x 0.00025 x
+    0.002 mm a voxel". Now (review198) read at that voxel size, no warning."""
+    import warnings
+
     from PIL import Image
 
-    from rcq.errors import SceneError
+    from rcq.io.readers import read_scan
 
     vol = np.arange(4 * 5 * 6, dtype=np.uint16).reshape(4, 5, 6)
     pages = [Image.fromarray(vol[k]) for k in range(4)]
     path = tmp_path / "s.ome.tif"
     pages[0].save(str(path), save_all=True, append_images=pages[1:], description=_OME)
-    with pytest.raises(SceneError, match=r"its OME-XML gives 0\.0005 x 0\.00025 x 0\.002 mm a voxel .*"
-                                         r"--spacing 0\.0005,0\.00025,0\.002$"):
-        read_scan(str(path))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        scan = read_scan(str(path))
+    np.testing.assert_allclose(scan.spacing, [0.0005, 0.00025, 0.002], rtol=1e-12)
+    assert scan.data.shape == (4, 5, 6) and np.array_equal(scan.data, vol)
 
 
 @pytest.mark.parametrize(("head", "said"), [

@@ -302,13 +302,15 @@ def test_a_file_rcq_does_not_read_says_what_it_is_and_what_to_do(tmp_path, capsy
     import nibabel as nib
     import SimpleITK as sitk
 
-    stack = str(tmp_path / "stack.tif")
-    sitk.WriteImage(sitk.GetImageFromArray(np.zeros((3, 4, 5), np.uint8)), stack)
+    stack = str(tmp_path / "stack.dat")  # (review198: a .tif is read; a TIFF under another name is named)
+    sitk.WriteImage(sitk.GetImageFromArray(np.zeros((3, 4, 5), np.uint8)), str(tmp_path / "stack.tif"))
+    os.replace(tmp_path / "stack.tif", stack)
     nii = tmp_path / "t1.nii"
     nii.write_bytes(gzip.compress(nib.Nifti1Image(np.zeros((3, 4, 5), np.int16), np.eye(4)).to_bytes()))
     # (the stack's own pixel size, ITK's 1 mm written as 25.4 pixels per inch, and the commands: test_review108)
     for path, said in ((stack, "it is a TIFF stack of 3 pages of 5x4 pixels (L); its resolution tags give 1 x 1 mm "
-                               "a pixel (25.4 x 25.4 pixels per inch). rcq does not read TIFF: save it as .npy"),
+                               "a pixel (25.4 x 25.4 pixels per inch). rcq reads TIFF stacks named .tif or .tiff: "
+                               "name it 'stack.tif' (rcq render stack.tif --spacing 1,1,Z)"),
                        (str(nii), "it is gzip-compressed: name it by what it holds (e.g. scan.nii.gz)")):
         for cmd in (["render", path, "-o", str(tmp_path / "x.png")], ["scene", path, "-o", str(tmp_path / "x.xml")]):
             assert main(cmd) == 2

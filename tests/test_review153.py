@@ -347,14 +347,14 @@ def test_a_shape_without_an_id_is_named_unquoted_in_the_scale_warning(tmp_path):
 
 def test_the_line_that_saves_an_rgb_tiff_stack_as_npy_runs(tmp_path, capsys, monkeypatch):
     """A user's microscope exports an RGB TIFF stack (4 pages of 6x5 pixels, RGB) and they give it to rcq: ``rcq
-    render rgb.tif -o x.png``. The refusal gives the np.save line that writes it as an [x, y, z] .npy. Before: the
-    line was ``imageio.v3.imread('rgb.tif', index=..., plugin='pillow').transpose(2, 1, 0)``, which NumPy refuses
-    for the (4, 5, 6, 3) array the stack reads as ("axes don't match array"). Now the line averages the channels
-    first (``.mean(axis=-1)``, said so, with the index that takes one channel instead): run as given it writes the
-    (6, 5, 4) volume of the channels' mean, voxel [x, y, z] from row y and column x of page z. A grey stack's line
-    keeps no ``.mean``."""
-    import imageio
-    import imageio.v3  # noqa: F401 - the line names imageio.v3
+    render rgb.tif -o x.png``. The refusal gives the np.save line that writes it as an [x, y, z] .npy. Before
+    review153: the line was ``imageio.v3.imread('rgb.tif', index=..., plugin='pillow').transpose(2, 1, 0)``,
+    which NumPy refuses for the (4, 5, 6, 3) array the stack reads as ("axes don't match array"). Since review198
+    (rcq reads grey TIFF stacks) the colour stack is refused naming its 3 colour samples (axis S) and the line
+    takes one of them (``[:, :, :, 0]``, with the index of another and ``.mean(axis=-1)`` said): run as given it
+    writes the (6, 5, 4) volume of the red channel, voxel [x, y, z] from row y and column x of page z. A grey
+    stack is read: exit 0."""
+    import tifffile
     from PIL import Image
 
     rgb = np.random.default_rng(7).integers(0, 256, size=(4, 5, 6, 3)).astype(np.uint8)  # pages, rows, cols, RGB
@@ -363,15 +363,13 @@ def test_the_line_that_saves_an_rgb_tiff_stack_as_npy_runs(tmp_path, capsys, mon
     pages[0].save("rgb.tif", save_all=True, append_images=pages[1:])
     assert cli.main(["render", "rgb.tif", "-o", "x.png"]) == 2
     err = " ".join(capsys.readouterr().err.split())
-    assert "it is a TIFF stack of 4 pages of 6x5 pixels (RGB)" in err and "3 channels averaged" in err, err
+    assert "holds 3 colour samples (axis S)" in err and ".mean(axis=-1)" in err, err
     start = err.index("np.save(")
     line = err[start:err.index(".transpose(2, 1, 0))", start) + len(".transpose(2, 1, 0))")]
-    exec(line, {"np": np, "imageio": imageio})
-    got = np.load("rgb.npy")
+    exec(line, {"np": np, "tifffile": tifffile})
+    got = np.load("rgb_one.npy")
     assert got.shape == (6, 5, 4), got.shape
-    np.testing.assert_allclose(got, rgb.mean(axis=-1).transpose(2, 1, 0), rtol=0, atol=1e-12)
+    assert np.array_equal(got, rgb[..., 0].transpose(2, 1, 0))
     grey = [Image.fromarray(p[..., 0], "L") for p in rgb]
     grey[0].save("grey.tif", save_all=True, append_images=grey[1:])
-    assert cli.main(["render", "grey.tif", "-o", "x.png"]) == 2
-    err = " ".join(capsys.readouterr().err.split())
-    assert "imageio.v3.imread('grey.tif', index=..., plugin='pillow').transpose(2, 1, 0))" in err, err
+    assert cli.main(["render", "grey.tif", "-o", "x.png", "--res", "16"]) == 0, capsys.readouterr().err

@@ -371,24 +371,25 @@ def test_coverage_of_a_back_to_front_scene_is_measured():
     assert not scene.integrator().renderer.options.opacity_aov
 
 
-def test_a_philips_par_rec_pair_is_named_with_its_conversion(tmp_path, capsys):
+def test_a_philips_par_rec_pair_nibabel_cannot_read_is_named(tmp_path, capsys):
     """A user's Philips MR export, ``scan.PAR`` (a text header) and ``scan.REC`` (the voxels): ``rcq render
     scan.PAR -o s.png`` (or the .REC). Before: "scene file 'scan.PAR' is not valid XML: not well-formed (invalid
-    token): line 1, column 1" and nothing more. Now it is named a PAR/REC pair, which rcq does not read, with
-    nibabel's parrec2nii (installed with rcq's nibabel) and the NIfTI file it writes, for either file of the
-    pair. A ``.rec`` without a PAR beside it says nothing of PAR/REC."""
+    token): line 1, column 1" and nothing more; then (review179) named a PAR/REC pair rcq did not read. Since
+    review198 rcq reads PAR/REC through nibabel (test_review198); a header nibabel cannot read (this one holds no
+    image lines) is refused as PAR/REC, with nibabel's reason, for either file of the pair. A ``.rec`` without a
+    PAR beside it is an MRC tomogram's name (IMOD's): refused as MRC, saying nothing of PAR/REC."""
     from rcq import cli
 
     (tmp_path / "scan.PAR").write_text("# === DATA DESCRIPTION FILE ========\n#\n# Dataset name: scan\n")
     (tmp_path / "scan.REC").write_bytes(bytes(range(256)))
-    for given, which in (("scan.PAR", "the header"), ("scan.REC", "the voxels")):
+    for given in ("scan.PAR", "scan.REC"):
         assert cli.main(["render", str(tmp_path / given), "-o", str(tmp_path / "s.png")]) == 2
         err = capsys.readouterr().err
-        assert f"it is {which} of a Philips PAR/REC pair, which rcq does not read: convert it with nibabel's " \
-               "parrec2nii (parrec2nii scan.PAR, writing scan.nii) or dcm2niix, then rcq render scan.nii" in err, err
+        assert f"scan {str(tmp_path / 'scan.PAR')!r} could not be read as PAR/REC (nibabel: " in err, err
     (tmp_path / "other.rec").write_bytes(bytes(range(256)))
     assert cli.main(["render", str(tmp_path / "other.rec"), "-o", str(tmp_path / "s.png")]) == 2
-    assert "PAR/REC" not in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "PAR/REC" not in err and "could not be read as MRC" in err, err
 
 
 def test_a_raw_file_whose_name_gives_its_layout_is_told_it(tmp_path):
@@ -414,13 +415,14 @@ def test_a_raw_file_whose_name_gives_its_layout_is_told_it(tmp_path):
         read_scan(str(plain))
 
 
-@pytest.mark.parametrize("name", ["tomo.mrc", "tomo.rec", "brain.am"])
+@pytest.mark.parametrize("name", ["tomo.st", "tomo.ali", "brain.am"])
 def test_an_mrc_or_amira_file_is_named(tmp_path, capsys, name):
     """An electron tomogram (MRC: ``.mrc``, IMOD's ``.rec``; the word "MAP " at byte 208 of its 1024-byte header)
     or an Amira/Avizo ``.am`` (its first line ``# AmiraMesh BINARY-LITTLE-ENDIAN 2.1``): ``rcq render tomo.mrc -o
     t.png``. Before: "scene file 'tomo.mrc' is not valid XML: not well-formed (invalid token): line 1, column 0"
-    alone. Now the format is named, that rcq does not read it, and how to get a volume rcq reads (the MRC's
-    voxels through mrcfile, its voxel size in angstroms; Amira's saved as MetaImage or NIfTI)."""
+    alone. Now the format is named, and how to get a volume rcq reads (Amira's saved as MetaImage or NIfTI; since
+    review198 rcq reads MRC named .mrc, .map or .rec: an MRC under IMOD's other names, a tilt series' ``.st``, an
+    aligned stack's ``.ali``, is told to be named ``.mrc``)."""
     import struct
 
     from rcq import cli
@@ -433,8 +435,8 @@ def test_an_mrc_or_amira_file_is_named(tmp_path, capsys, name):
         struct.pack_into("<4i", head, 0, 4, 5, 6, 2)  # nx, ny, nz, mode 2 (float32)
         head[208:212] = b"MAP "
         body = bytes(head) + bytes(480)
-        said = (f"it is an MRC file (electron microscopy, tomography), which rcq does not read: save it as .npy "
-                f"indexed [x, y, z], np.save('scan.npy', mrcfile.read('{name}').transpose(2, 1, 0))")
+        said = ("it is an MRC file (electron microscopy, tomography): rcq reads MRC maps named .mrc, .map or .rec: "
+                "name it 'tomo.mrc' (rcq render tomo.mrc)")
     (tmp_path / name).write_bytes(body)
     assert cli.main(["render", str(tmp_path / name), "-o", str(tmp_path / "t.png")]) == 2
     err = capsys.readouterr().err

@@ -82,8 +82,14 @@ MGH_EXTENSIONS = (".mgz", ".mgh")
 MINC_EXTENSIONS = (".mnc",)
 #: the formats read by nibabel alone
 NIBABEL_EXTENSIONS = MGH_EXTENSIONS + MINC_EXTENSIONS
+#: microscopy's and MR's own formats (rcq.io.stacks): TIFF stacks (tifffile), MRC/CCP4 maps (mrcfile; a ``.rec``
+#: with a ``.PAR`` beside it is the voxels of a PAR/REC pair), Philips PAR/REC (nibabel)
+TIFF_EXTENSIONS = (".tif", ".tiff")
+MRC_EXTENSIONS = (".mrc", ".map", ".rec", ".mrcs")
+PAR_EXTENSIONS = (".par",)
+STACK_EXTENSIONS = TIFF_EXTENSIONS + MRC_EXTENSIONS + PAR_EXTENSIONS
 SCAN_EXTENSIONS = (SITK_EXTENSIONS + VTK_EXTENSIONS + DICOM_EXTENSIONS + NIBABEL_EXTENSIONS + (".npy", ".vol")
-                   + RAW_EXTENSIONS)
+                   + STACK_EXTENSIONS + RAW_EXTENSIONS)
 
 
 @dataclass
@@ -2684,6 +2690,12 @@ def _pair_header(path: str) -> str | None:
     return None if stem is None else next((h for h in (stem + ".hdr", stem + ".HDR") if os.path.isfile(h)), None)
 
 
+def _par_beside(path: str) -> str | None:
+    from rcq.io.stacks import par_beside
+
+    return par_beside(path)
+
+
 def _dicom_by_content(path: str) -> bool:
     """A file whose name says nothing rcq reads (not ``.xml``, no scan extension) that is a DICOM Part 10 file."""
     low = path.lower()
@@ -2727,20 +2739,31 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
         path = collection_member(path)
         low = path.lower()
     if os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS + VTK_EXTENSIONS + NIBABEL_EXTENSIONS
-                                                         + (".npy", ".vol")):
+                                                         + STACK_EXTENSIONS + (".npy", ".vol")):
         raw_only = [n for n, v in (("shape", shape is not None), ("dtype", dtype is not None),
                                    ("byte_order", byte_order is not None), ("offset", bool(offset))) if v]
         if raw_only:
             raise SceneError(f"scan {path!r} carries its own voxel layout; {', '.join(map(repr, raw_only))} "
                              "describe raw files")
-    if volume is not None and not (os.path.isdir(path) or dicom_file or low.endswith(SITK_EXTENSIONS
-                                                                                     + NIBABEL_EXTENSIONS)):
-        raise SceneError(f"scan {path!r}: 'volume' (--volume) picks one volume of a 4D NIfTI, NRRD or MetaImage "
-                         "file or DICOM series; leave it out")
+    parrec = low.endswith(PAR_EXTENSIONS) or (low.endswith(".rec") and _par_beside(path) is not None)
+    if volume is not None and not (os.path.isdir(path) or dicom_file or parrec
+                                   or low.endswith(SITK_EXTENSIONS + NIBABEL_EXTENSIONS)):
+        raise SceneError(f"scan {path!r}: 'volume' (--volume) picks one volume of a 4D NIfTI, NRRD, MetaImage or "
+                         "PAR/REC file or DICOM series; leave it out")
     if os.path.isdir(path):
         scan = _read_dicom_series(path, volume=volume)
     elif dicom_file:  # a slice: its series (named .dcm or .ima, or a DICOM file without an extension)
         scan = _read_dicom_series(os.path.dirname(os.path.abspath(path)), member=path, volume=volume)
+    elif parrec:  # Philips PAR/REC (review198: refused before, "convert it with nibabel's parrec2nii")
+        from rcq.io.stacks import read_parrec
+
+        scan = read_parrec(path, volume)
+    elif low.endswith(TIFF_EXTENSIONS + MRC_EXTENSIONS):  # review198: refused before, with a line to save a .npy
+        from rcq.io.stacks import read_mrc, read_tiff
+
+        # their voxel size where the file gives none (a TIFF without resolution tags, an MRC of CELLA 0): 1 mm with a
+        # warning naming --spacing; spacing given: it wins
+        return (read_tiff if low.endswith(TIFF_EXTENSIONS) else read_mrc)(path, spacing)
     elif low.endswith(MGH_EXTENSIONS):
         scan = _read_nifti_sheared(path, "nibabel could not read it as MGH", volume)
     elif low.endswith(MINC_EXTENSIONS):

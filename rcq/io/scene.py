@@ -36,8 +36,7 @@ def _unwrap(exc: Exception) -> Exception:
 
 
 #: the first bytes of files that are not scenes, what they are, what to do, and the names they are read by
-_TIFF = "rcq does not read TIFF: write the stack as NRRD or NIfTI with its voxel spacing (e.g. SimpleITK.WriteImage) " \
-    "or as .npy (rcq render stack.npy --spacing X,Y,Z)"
+_TIFF = "name it .tif: rcq reads TIFF stacks by that name"
 _MAGIC = ((b"II*\x00", "a TIFF image", _TIFF, (".tif", ".tiff")),
           (b"MM\x00*", "a TIFF image", _TIFF, (".tif", ".tiff")),
           (b"\x89PNG", "a PNG image", "rcq renders XML scenes and 3D scans, not 2D images", (".png",)),
@@ -94,59 +93,63 @@ _IMAGEJ_MM = {"micron": 1e-3, "um": 1e-3, "\u00b5m": 1e-3, "\\u00b5m": 1e-3, "nm
               "m": 1000.0, "meter": 1000.0, "inch": 25.4}
 
 
-def _tiff_hint(path: str) -> str:
-    """``"; it is a TIFF stack of N pages of WxH pixels ...: ..."``: what a TIFF given as a scan holds, the pixel
-    size its resolution tags give in mm (XResolution, YResolution (282, 283) in pixels per ResolutionUnit
-    (296): 2 inch, 3 cm; 1, none, with ImageJ's description ``unit=micron``: pixels per that unit) and its
-    slices' spacing where ImageJ's ``spacing=`` gives it, and the commands that save it as .npy and render it
-    at that spacing; "" where Pillow cannot open it."""
-    try:
-        from PIL import Image
-
-        with Image.open(path) as im:
-            pages, (w, h), mode = getattr(im, "n_frames", 1), im.size, im.mode
-            bands = len(im.getbands())
-            tags = getattr(im, "tag_v2", {})
-            xres, yres, unit = tags.get(282), tags.get(283), tags.get(296, 2)
-            desc = tags.get(270) if isinstance(tags.get(270), str) else ""
-    except Exception:  # noqa: BLE001  (not a TIFF Pillow reads: the plain hint)
-        return ""
+def tiff_spacing(xres, yres, unit, desc: str) -> tuple[list, str]:
+    """The voxel size in mm (x, y, z; None for one the file does not give) a TIFF's tags give, and what says so:
+    an OME-TIFF's OME-XML (its ``PhysicalSizeX/Y/Z``) first, its resolution tags alone then ignored (tifffile
+    writes them as 1 beside it); else the resolution tags, XResolution and YResolution (282, 283) in pixels per
+    ResolutionUnit (296): 2 inch, 3 cm; 1 (none) with ImageJ's description ``unit=micron``: pixels per that
+    unit, and then ImageJ's ``spacing=`` for Z, in that unit. ``xres``, ``yres``: numbers (or None), ``unit``:
+    the ResolutionUnit's number (or None), ``desc``: the first page's ImageDescription."""
     ij = dict(line.split("=", 1) for line in desc.splitlines() if "=" in line) if desc.startswith("ImageJ") else {}
     per = {2: ("inch", 25.4), 3: ("cm", 10.0)}.get(int(unit) if unit else 2)
     if ij.get("unit", "").strip().lower() in _IMAGEJ_MM and (unit in (None, 1) or per is None):
         per = (ij["unit"].strip(), _IMAGEJ_MM[ij["unit"].strip().lower()])
-    spacing, said = ["X", "Y", "Z"], "no resolution tags: its pixel size is not in the file"
+    spacing, said = [None, None, None], "no resolution tags: its pixel size is not in the file"
     ome = _ome_spacing(desc)
     if ome is not None:  # OME-TIFF: its OME-XML's physical sizes (tifffile writes no resolution tags beside them)
-        spacing = [f"{v:.6g}" if v is not None else a for v, a in zip(ome, "XYZ", strict=True)]
-        said = (f"its OME-XML gives {' x '.join(spacing)} mm a voxel (PhysicalSizeX, Y, Z)")
+        spacing = list(ome)
+        said = "its OME-XML gives " + " x ".join(f"{v:.6g}" if v is not None else a for v, a in zip(ome, "XYZ",
+                                                                                                     strict=True))
+        said += " mm a voxel (PhysicalSizeX, Y, Z)"
         xres = None  # the physical sizes stand
     try:
         xr, yr = float(xres), float(yres if yres is not None else xres)
     except (TypeError, ValueError):
         xr = yr = 0.0
     if per is not None and xr > 0 and yr > 0:
-        spacing[:2] = [f"{per[1] / xr:.6g}", f"{per[1] / yr:.6g}"]
-        said = f"its resolution tags give {spacing[0]} x {spacing[1]} mm a pixel ({xr:g} x {yr:g} pixels per {per[0]})"
+        spacing[:2] = [per[1] / xr, per[1] / yr]
+        said = (f"its resolution tags give {spacing[0]:.6g} x {spacing[1]:.6g} mm a pixel ({xr:g} x {yr:g} pixels "
+                f"per {per[0]})")
         try:
             z = float(ij.get("spacing", "nan")) * (per[1] if per[0] != "inch" else float("nan"))
         except ValueError:
             z = float("nan")
         if z > 0:
-            spacing[2] = f"{z:.6g}"
-            said += f", slices {spacing[2]} mm apart (ImageJ's spacing)"
-    name = os.path.basename(path)
-    stem = os.path.splitext(name)[0] + ".npy"
-    z_said = " (Z: the slices' spacing, mm, which the file does not give)" if spacing[2] == "Z" else ""
-    # review153: an RGB stack reads as (pages, rows, columns, 3), which transpose(2, 1, 0) refuses ("axes don't
-    # match array"): the line averages its channels into one value a voxel, as rcq renders one
-    grey = ".mean(axis=-1)" if bands > 1 and mode != "P" else ""
-    grey_said = (f" (its {bands} channels averaged into one value a voxel: rcq renders one; [..., 1] in place of "
-                 ".mean(axis=-1) takes the second alone)") if grey else ""
+            spacing[2] = z
+            said += f", slices {z:.6g} mm apart (ImageJ's spacing)"
+    return spacing, said
+
+
+def _tiff_hint(path: str) -> str:
+    """``"; it is a TIFF stack of N pages of WxH pixels ...: ..."``: what a TIFF under another name holds, the
+    voxel size its tags give (:func:`tiff_spacing`), and that rcq reads it named ``.tif``; "" where Pillow
+    cannot open it."""
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            pages, (w, h), mode = getattr(im, "n_frames", 1), im.size, im.mode
+            tags = getattr(im, "tag_v2", {})
+            xres, yres, unit = tags.get(282), tags.get(283), tags.get(296, 2)
+            desc = tags.get(270) if isinstance(tags.get(270), str) else ""
+    except Exception:  # noqa: BLE001  (not a TIFF Pillow reads: the plain hint)
+        return ""
+    spacing, said = tiff_spacing(xres, yres, unit, desc)
+    stem = os.path.splitext(os.path.basename(path))[0] + ".tif"
+    flag = "" if all(v is not None for v in spacing) else " --spacing " + ",".join(
+        f"{v:.6g}" if v is not None else a for v, a in zip(spacing, "XYZ", strict=True))
     return (f"; it is a TIFF stack of {pages} page{'s' if pages != 1 else ''} of {w}x{h} pixels ({mode}); {said}. "
-            f"rcq does not read TIFF: save it as .npy indexed [x, y, z], np.save({stem!r}, "
-            f"imageio.v3.imread({name!r}, index=..., plugin='pillow'){grey}.transpose(2, 1, 0)), then rcq render "
-            f"{stem} --spacing {','.join(spacing)}{z_said}{grey_said}")
+            f"rcq reads TIFF stacks named .tif or .tiff: name it {stem!r} (rcq render {stem}{flag})")
 
 
 def not_xml_hint(path: str, misnamed: bool = False) -> str:
@@ -159,12 +162,10 @@ def not_xml_hint(path: str, misnamed: bool = False) -> str:
     except OSError:
         return ""
     low = path.lower()
-    name = repr(os.path.basename(path))
     if head[208:212] == b"MAP " and _mrc_words(head):  # review179: MRC (cryo-EM, tomography; .mrc, .rec, .st, .map)
-        return (f"; it is an MRC file (electron microscopy, tomography), which rcq does not read: save it as .npy "
-                f"indexed [x, y, z], np.save('scan.npy', mrcfile.read({name}).transpose(2, 1, 0)) (mrcfile; its "
-                f"voxel size, mrcfile.open({name}).voxel_size, is in angstroms: 1e-7 mm), then rcq render scan.npy "
-                "--spacing X,Y,Z")
+        stem = os.path.splitext(os.path.basename(path))[0] + ".mrc"
+        return (f"; it is an MRC file (electron microscopy, tomography): rcq reads MRC maps named .mrc, .map or "
+                f".rec: name it {stem!r} (rcq render {stem})")
     if head.startswith((b"# AmiraMesh", b"# Avizo")):  # review179: Amira's and Avizo's own format
         return ("; it is an AmiraMesh file (Amira, Avizo), which rcq does not read: save the volume from Amira or "
                 "Avizo as MetaImage (.mhd) or NIfTI (.nii), which keep its voxel size and placement, and render that")
@@ -177,9 +178,9 @@ def not_xml_hint(path: str, misnamed: bool = False) -> str:
     par = _par_of(path, head)
     if par:  # review179: Philips' PAR/REC pair, "not valid XML: not well-formed" alone before
         stem = os.path.splitext(os.path.basename(par))[0]
-        return (f"; it is {'the header' if par == path else 'the voxels'} of a Philips PAR/REC pair, which rcq does "
-                f"not read: convert it with nibabel's parrec2nii (parrec2nii {os.path.basename(par)}, writing "
-                f"{stem}.nii) or dcm2niix, then rcq render {stem}.nii")
+        stem = os.path.splitext(os.path.basename(par))[0]
+        return (f"; it is {'the header' if par == path else 'the voxels'} of a Philips PAR/REC pair: rcq reads it "
+                f"named .PAR beside its .REC (rcq render {stem}.PAR)")
     if head.startswith(b"PK\x03\x04"):  # a zip: NumPy's savez (was "not valid XML: not well-formed" alone)
         import zipfile
 
