@@ -1074,7 +1074,8 @@ def _add_scan_flags(p, res: bool = True, title: str = "scans") -> None:
         g.add_argument("--res", type=_positive, default=None, help="image height and width in pixels (default 384)")
     g.add_argument("--samples-per-voxel", type=float, default=None, help="ray-casting rate f (default 1)")
     g.add_argument("--background", default="0", help="background radiance, one or three numbers (default 0)")
-    g.add_argument("--spacing", default=None, help="mm per voxel, one or three numbers (.npy, .vol, raw)")
+    g.add_argument("--spacing", default=None, help="mm per voxel, one or three numbers (.npy, .vol, raw; TIFF and MRC: "
+                   "in place of the file's own)")
     g.add_argument("--shape", default=None, help="raw: X,Y,Z voxel counts (x fastest in the file)")
     g.add_argument("--dtype", default=None, help="raw: NumPy dtype of a voxel (uint8, int16, float32, ...)")
     g.add_argument("--byte-order", default=None, choices=("little", "big"), help="raw: byte order (default little)")

@@ -30,6 +30,10 @@ a folder              a DICOM series (SimpleITK's GDCM series reader, slices
                       each frame placed and rescaled by its functional groups)
 ``.npy``              NumPy, indexed ``[x, y, z]`` like nibabel's arrays;
                       ``spacing`` (default 1 mm), origin 0, axes along RAS
+``.tif``, ``.tiff``    a TIFF stack, ImageJ hyperstack or OME-TIFF (tifffile; :mod:`rcq.io.stacks`): placed as
+                      ``.npy``; ``spacing``, else the OME-XML's, else the resolution tags' (1 mm, warned, where none)
+``.mrc``, ``.map``     an MRC/CCP4 map (mrcfile; also IMOD's ``.rec``): its voxel size (angstroms) and origin in mm
+``.PAR`` (``.REC``)   a Philips PAR/REC pair (nibabel; placed by its affine)
 ``.vol``              Mitsuba's grid (one channel, or equal ones; its header's box unused, as by Mitsuba 3's
                       gridvolume, with a warning naming the spacing it gives); ``spacing`` as for ``.npy``
 anything else         raw: ``shape=(X, Y, Z)``, ``dtype``, ``byte_order``,
@@ -2897,5 +2901,6 @@ def read_scan(path: str, *, spacing=None, shape=None, dtype=None, byte_order: st
     else:
         return _plain(_read_raw(path, shape, dtype, byte_order, offset), path, "raw", spacing)
     if spacing is not None:
-        raise SceneError(f"scan {path!r} carries its own voxel spacing; 'spacing' is for .npy, .vol and raw files")
+        raise SceneError(f"scan {path!r} carries its own voxel spacing; 'spacing' is for .npy, .vol, raw, TIFF and "
+                         "MRC files")
     return scan
