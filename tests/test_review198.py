@@ -257,3 +257,25 @@ def test_a_par_without_its_rec_is_refused_naming_it(tmp_path):
     shutil.copy(PARREC + ".PAR", tmp_path / "scan.PAR")
     with pytest.raises(SceneError, match=r"its voxels are not beside it \(no scan\.REC\): copy the \.REC"):
         read_scan(str(tmp_path / "scan.PAR"))
+
+
+def test_imods_mode_0_bytes_are_unsigned_unless_its_flags_say_signed(tmp_path):
+    """An IMOD tomogram of bytes (``.rec``, mode 0): IMOD writes them unsigned (0..255), stamped 1146047817 at byte
+    152 with bit 0 of its flags at byte 156 clear; MRC2014 (and mrcfile) read mode 0 as signed, so 255 became -1
+    and 128 became -128: the densest voxels the faintest. Read: bytes written as -1, -128, 0, 127 (the bit
+    patterns 255, 128, 0, 127) come back as uint8 255, 128, 0, 127 where stamped unsigned, as int8 -1, -128, 0, 127
+    where the flags say signed or no IMOD stamp is there."""
+    vol = np.zeros((2, 3, 4), np.int8)
+    vol.flat[:4] = (-1, -128, 0, 127)
+    for flags, dtype, first in ((0, np.uint8, (255, 128, 0, 127)), (1, np.int8, (-1, -128, 0, 127)),
+                                (None, np.int8, (-1, -128, 0, 127))):
+        path = tmp_path / f"tomo{flags}.rec"
+        with mrcfile.new(path) as m:
+            m.set_data(vol)
+            m.voxel_size = 10.0
+        if flags is not None:
+            with open(path, "r+b") as fh:
+                fh.seek(152)
+                fh.write(np.array([1146047817, flags], "<i4").tobytes())
+        scan = read_scan(str(path))
+        assert scan.data.dtype == dtype and scan.data.flat[:4].tolist() == list(first), (flags, scan.data.flat[:4])

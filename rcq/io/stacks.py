@@ -11,7 +11,8 @@ Each returns a :class:`rcq.io.readers.Scan` as the other readers do: voxels (Z, 
   header's MAPC, MAPR, MAPS; the voxel size its header gives (CELLA / MX, MY, MZ, in angstroms) times 1e-7
   (1 angstrom = 1e-7 mm); the first voxel's centre at its ORIGIN (angstroms) where set, else at NXSTART, NYSTART,
   NZSTART voxels (ChimeraX's rule); axes along RAS. Modes 0, 1, 2, 6, 12 (int8, int16, float32, uint16,
-  float16); the complex modes 3 and 4 are refused, and ``.mrcs`` (a particle stack: 2D images, not a volume).
+  float16; IMOD's mode 0 uint8 where its flags do not say signed); the complex modes 3 and 4 are refused, and
+  ``.mrcs`` (a particle stack: 2D images, not a volume).
 * PAR/REC (``.PAR``, or its ``.REC``): nibabel's reader, placed by its affine (RAS+ mm, the scanner's frame as
   nibabel gives it), the voxels scaled to its display values (nibabel's default, ``scaling='dv'``).
 """
@@ -171,15 +172,19 @@ def read_mrc(path: str, spacing=None):
     from rcq.io.readers import _spacing, _what_it_holds
 
     name = os.path.basename(path)
-    try:
-        with warnings.catch_warnings(record=True) as said:
-            warnings.simplefilter("always")
-            mrc = mrcfile.mmap(path, mode="r", permissive=True)
-    except Exception as exc:  # noqa: BLE001
-        raise SceneError(f"scan {path!r} could not be read as MRC (mrcfile: {_why(exc)})"
-                         + _what_it_holds(path)) from None
-    with mrc:
-        h = mrc.header
+
+    def opened(header_only: bool):
+        try:
+            with warnings.catch_warnings(record=True) as said:
+                warnings.simplefilter("always")
+                return mrcfile.open(path, permissive=True, header_only=header_only), said
+        except Exception as exc:  # noqa: BLE001
+            raise SceneError(f"scan {path!r} could not be read as MRC (mrcfile: {_why(exc)})"
+                             + _what_it_holds(path)) from None
+
+    head, _ = opened(True)  # the refusals first, before a particle stack's gigabytes are read
+    with head:
+        h = head.header
         mode = int(h.mode)
         size = (int(h.nx), int(h.ny), int(h.nz))
         if path.lower().endswith(".mrcs"):
@@ -189,6 +194,16 @@ def read_mrc(path: str, spacing=None):
             raise SceneError(f"scan {path!r} is an MRC map of mode {mode}, complex numbers (a Fourier transform); "
                              "rcq renders real voxels: save its real-space map (or numpy.abs of it) as an MRC of "
                              "mode 2, float32 (mrcfile.new(PATH, data.astype('float32')))")
+        # IMOD's mode 0 (its tomograms, .rec): unsigned bytes unless its flags say signed (IMOD's header: the stamp
+        # 1146047817 at byte 152, bit 0 of the flags at 156 set for signed); MRC2014's mode 0 is signed, mrcfile's
+        # int8, which turns IMOD's 128..255 into -128..-1
+        raw = h.tobytes()
+        order = ">" if h.dtype["nx"].byteorder == ">" else "<"
+        stamp, flags = np.frombuffer(raw[152:160], dtype=order + "i4")
+        unsigned = mode == 0 and int(stamp) == 1146047817 and not int(flags) & 1
+    mrc, said = opened(False)
+    with mrc:
+        h = mrc.header
         if mrc.data is None or mode not in MRC_MODES:
             why = "; ".join(_why(w.message) for w in said[:3]) or f"mode {mode}"
             raise SceneError(f"scan {path!r} could not be read as MRC (mrcfile: {why}); rcq reads modes "
@@ -214,6 +229,8 @@ def read_mrc(path: str, spacing=None):
         origin = np.array([float(h.origin.x), float(h.origin.y), float(h.origin.z)])
     if data.dtype.byteorder not in "=|":
         data = data.astype(data.dtype.newbyteorder("="))
+    if unsigned:
+        data = data.view(np.uint8)
     known = np.isfinite(voxel) & (voxel > 0)
     if spacing is not None:
         sp = _spacing(spacing, path)
