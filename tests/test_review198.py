@@ -279,3 +279,21 @@ def test_imods_mode_0_bytes_are_unsigned_unless_its_flags_say_signed(tmp_path):
                 fh.write(np.array([1146047817, flags], "<i4").tobytes())
         scan = read_scan(str(path))
         assert scan.data.dtype == dtype and scan.data.flat[:4].tolist() == list(first), (flags, scan.data.flat[:4])
+
+
+def test_same_sized_pages_written_one_by_one_stack_and_tifffiles_rgb_planes_are_said(tmp_path):
+    """Two 5x6 pages written one by one (``TiffWriter.write`` twice: two series to tifffile) read as one stack of
+    2 slices, page k at z = k; a (4, 5, 6) array given to ``tifffile.imwrite`` without ``photometric`` (which
+    tifffile stores as RGB planes with an alpha plane, its DeprecationWarning says) is refused as colour, saying
+    that tifffile stored it so and that ``photometric='minisblack'`` writes a stack that reads."""
+    pages = [_ramp((5, 6), np.uint16), _ramp((5, 6), np.uint16) + 100]
+    with tifffile.TiffWriter(tmp_path / "two.tif") as w:
+        for p in pages:
+            w.write(p)
+    scan = read_scan(str(tmp_path / "two.tif"), spacing=1)
+    assert scan.data.shape == (2, 5, 6) and np.array_equal(scan.data, np.stack(pages))
+    with pytest.warns(DeprecationWarning):
+        tifffile.imwrite(tmp_path / "four.tif", _ramp((4, 5, 6), np.uint16))
+    with pytest.raises(SceneError, match=r"holds 4 colour samples \(axis S\).*tifffile\.imwrite stores an array "
+                                         r"of 3 or 4 slices so unless given photometric='minisblack'"):
+        read_scan(str(tmp_path / "four.tif"))

@@ -107,13 +107,17 @@ def read_tiff(path: str, spacing=None):
                 pick += "][None" if left < 3 else ""  # (one slice left: a slab one voxel thick)
                 tail = tiff_spacing(*_resolution(tif), tif.pages[0].description or "")[0]
                 out = os.path.splitext(name)[0] + "_one.npy"
+                planes = ""
+                if axes.startswith("S") and shape[0] in (3, 4):  # (tifffile's own default for such an array)
+                    planes = (f" (its {shape[0]} samples are colour planes: tifffile.imwrite stores an array of 3 or 4 "
+                              "slices so unless given photometric='minisblack'; a stack written so reads)")
                 raise SceneError(
                     f"scan {path!r}: a TIFF of axes {axes} {shape} holds {kinds}; rcq renders one scalar value a "
                     f"voxel, one volume: pick one (the first here) and save it as .npy indexed [x, y, z]: np.save("
                     f"{out!r}, tifffile.imread({name!r})[{pick}].transpose(2, 1, 0)), then rcq render {out} "
                     f"--spacing {_flag(tail)}" + (" (a colour stack: [..., 1] the green alone, or .mean(axis=-1) "
                                                   "in place of [..., 0] its channels' mean)" if "S" in
-                                                  [a for _, a, _ in extra] else ""))
+                                                  [a for _, a, _ in extra] else "") + planes)
             try:
                 data = series[0].asarray()
             except Exception as exc:  # noqa: BLE001  (a page cut short)
