@@ -10,15 +10,14 @@ import re
 import shutil
 import warnings
 
+import mrcfile  # (rcq's own dependencies, as nibabel: a missing one fails here, not skipped)
 import numpy as np
 import pytest
+import tifffile
 
 from rcq import cli
 from rcq.errors import SceneError
 from rcq.io.readers import is_scan, read_scan
-
-tifffile = pytest.importorskip("tifffile")
-mrcfile = pytest.importorskip("mrcfile")
 
 PARREC = os.path.join(os.path.dirname(__import__("nibabel").__file__), "tests", "data", "phantom_EPI_asc_CLEAR_2_1")
 
