@@ -296,3 +296,22 @@ def test_same_sized_pages_written_one_by_one_stack_and_tifffiles_rgb_planes_are_
     with pytest.raises(SceneError, match=r"holds 4 colour samples \(axis S\).*tifffile\.imwrite stores an array "
                                          r"of 3 or 4 slices so unless given photometric='minisblack'"):
         read_scan(str(tmp_path / "four.tif"))
+
+
+def test_a_big_endian_mrc_reads_in_native_order(tmp_path):
+    """An MRC written on a big-endian machine (machine stamp 0x11 0x11: its header and int16 voxels big-endian; made
+    here from mrcfile's little-endian file by swapping both). Read: the same values (-5 .. 18) and voxel size
+    (2 angstrom = 2e-7 mm) as the little-endian file, the voxels in the machine's own byte order."""
+    from mrcfile.dtypes import HEADER_DTYPE
+
+    vol = _ramp((2, 3, 4), np.int16) - 5
+    with mrcfile.new(tmp_path / "le.mrc") as m:
+        m.set_data(vol)
+        m.voxel_size = 2.0
+    head = np.frombuffer((tmp_path / "le.mrc").read_bytes()[:1024], HEADER_DTYPE)
+    head = head.astype(HEADER_DTYPE.newbyteorder(">"))
+    head["machst"] = np.frombuffer(b"\x11\x11\x00\x00", np.uint8)
+    (tmp_path / "be.mrc").write_bytes(head.tobytes() + vol.astype(">i2").tobytes())
+    scan = read_scan(str(tmp_path / "be.mrc"))
+    assert scan.data.dtype.byteorder in "=|" and scan.data.dtype == np.int16 and np.array_equal(scan.data, vol)
+    np.testing.assert_allclose(scan.spacing, [2e-7] * 3, rtol=1e-12)
