@@ -187,6 +187,20 @@ def _radiance_adjoint(ray, dL, colour: bool, L_env, d_opacity):
 _SENSORS = object()
 
 
+def _tile_lanes(width: int, height: int, spp: int, tile: int = 4) -> np.ndarray:
+    """The wavefront's lanes in pixel tiles (review194): ``perm[q]``, the lane of Mitsuba's wavefront (pixel
+    ``lane // spp`` in row-major order, sample ``lane % spp``) that lane ``q`` of the march takes. The march's
+    16-lane packets are then ``tile`` x ``tile`` pixels at one sample index, the tiles in rows, where Mitsuba's
+    are 16 pixels of one row: rays of a tile have closer lengths (the throughput view's lane utilisation 0.892
+    -> 0.950). Edge tiles that the film's size cuts are shorter; any permutation gives the same image."""
+    lane = np.arange(width * height * spp, dtype=np.int64)
+    pixel, s = lane // spp, lane % spp
+    x, y = pixel % width, pixel // width
+    tiles_x = -(-width // tile)
+    key = (((y // tile) * tiles_x + x // tile) * spp + s) * (tile * tile) + (y % tile) * tile + x % tile
+    return np.argsort(key, kind="stable")
+
+
 #: the keys of a medium's albedo that physical mode differentiates: a gridvolume's data (review126), a constant's
 #: value (``<float name="albedo">``, ``<rgb name="albedo">``, a ``constvolume``: review143)
 ALBEDO_KEYS = ("albedo.data", "albedo.value.value")
@@ -1907,6 +1921,17 @@ class VolumeRenderer:
 
     #: :meth:`keeps_final`: False, never (the backward pass marches its primal)
     keep_final = True
+    #: a render's camera rays marched in 4 x 4 pixel tiles (:func:`_tile_lanes`, review194), on the LLVM backend, in
+    #: a render of at least :attr:`tile_lanes_min` rays that keeps no state (no gradient follows), through the box
+    #: test with no per-ray inputs but the rays' (no single scattering, no other shapes): the rays evaluated (one
+    #: kernel), gathered into tile order, marched, and the march's results gathered back to pixel order (a third
+    #: kernel), the same image bit for bit. The throughput benchmark's march kernel 0.94 of its time, the frame's
+    #: 0.94 to 0.97 (BENCHMARKS.md, "review194"). False: the rays in Mitsuba's order, one kernel (the code before).
+    #: CUDA's warps are left as they are (32 rays of a row, no kernel split)
+    tile_lanes = True
+    #: :attr:`tile_lanes`: the fewest rays a render tiles (below, two more kernels cost more than a packet's idle
+    #: lanes)
+    tile_lanes_min = 65536
     #: a medium in a shape that is not its grid's box: the forward render of an image whose gradient follows
     #: keeps the rays' pieces inside the shape (:meth:`trace`'s ``keep["intervals"]``, 8 bytes a piece and
     #: ray; 16 with :attr:`exact_pieces`), with its final state or alone (:meth:`keeps_pieces`), and the backward
@@ -2139,9 +2164,60 @@ class VolumeRenderer:
         if self._box_path and len(scene.shapes()) > 1:  # a surface before maxt lifts it, as in volpath
             def lift(mask):
                 return first_segment_maxt(scene, ray, mask)
+        tiles = (self._lane_order(scene, ray, plan) if lift is None and intervals is None and replay is None
+                 and keep is None else None)
+        if tiles is not None:
+            C, T, steps = self._march_tiled(tiles, plan, ray, active, bg, jitter, outside)
+            return C, T, L_env, steps
         C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
                             intervals=intervals, replay=replay, keep=keep, outside=outside, lift=lift)
         return C, T, L_env, steps
+
+    def _lane_order(self, scene, ray, plan: MarchPlan):
+        """``(perm, inverse)`` (``mi.UInt32``): the camera rays' lanes in pixel tiles for :meth:`trace`'s box test
+        (:attr:`tile_lanes`, :func:`_tile_lanes`), or None where the rays stay in Mitsuba's order: another backend
+        than LLVM, fewer than :attr:`tile_lanes_min` rays, a symbolic scope (a loop or call that cannot evaluate),
+        a plan with inputs of its own per ray or a loop of kernels (single scattering, a gradient's marks, an
+        evaluated loop), or rays that are not one film's pixels times its samples (a radiancemeter's, a pass of
+        ``samples_per_pass``)."""
+        n = dr.width(ray.o)
+        if (not self.tile_lanes or n < self.tile_lanes_min or dr.backend_v(mi.Float) != dr.JitBackend.LLVM
+                or dr.flag(dr.JitFlag.SymbolicScope) or plan.source is not None or plan.marks is not None
+                or plan.loop_mode is not None):
+            return None
+        sensor = self._sensor(scene)
+        if sensor is None:
+            return None
+        w, h = (int(v) for v in sensor.film().crop_size())
+        if w * h == 0 or n % (w * h):
+            return None
+        key = (w, h, n // (w * h))
+        held = getattr(self, "_lane_tiles", None)
+        if held is None or held[0] != key:
+            perm = _tile_lanes(*key)
+            inverse = np.empty_like(perm)
+            inverse[perm] = np.arange(n)
+            held = (key, mi.UInt32(perm.astype(np.uint32)), mi.UInt32(inverse.astype(np.uint32)))
+            self._lane_tiles = held
+        return held[1], held[2]
+
+    @staticmethod
+    def _march_tiled(tiles, plan: MarchPlan, ray, active, bg, jitter, outside: bool):
+        """:func:`rcq.march.march.march` of the box test with the rays' lanes in ``tiles`` (``(perm, inverse)``,
+        :meth:`_lane_order`): the rays and their per-ray inputs evaluated in one kernel, gathered by ``perm``,
+        marched in a kernel of their own, the results gathered back by ``inverse`` (read by the splat's kernel).
+        Each ray's march reads no other lane, so each pixel gets the bits it gets in Mitsuba's order."""
+        perm, inverse = tiles
+        per_ray = [v for v in (ray.o, ray.d, ray.maxt, active, bg, jitter) if v is not None and dr.width(v) > 1]
+        dr.eval(*per_ray)  # one kernel (gathered one by one, each would be a kernel of the camera's own)
+
+        def take(v, index):
+            return v if v is None or dr.width(v) == 1 else dr.gather(type(v), v, index)
+
+        out = march(plan, take(ray.o, perm), take(ray.d, perm), take(ray.maxt, perm), take(active, perm),
+                    background=take(bg, perm), jitter=take(jitter, perm), outside=outside)
+        dr.eval(*[v for v in out if v is not None])
+        return tuple(take(v, inverse) for v in out)
 
     #: the pieces of the rays inside a medium's shape that is not its grid's box (:meth:`trace`), in a render
     #: that checks them after its kernel (the plugin's ``render``, :meth:`pieces_as_guessed`): their number
