@@ -1921,17 +1921,19 @@ class VolumeRenderer:
 
     #: :meth:`keeps_final`: False, never (the backward pass marches its primal)
     keep_final = True
-    #: a render's camera rays marched in 4 x 4 pixel tiles (:func:`_tile_lanes`, review194), on the LLVM backend, in
-    #: a render of at least :attr:`tile_lanes_min` rays that keeps no state (no gradient follows), through the box
-    #: test with no per-ray inputs but the rays' (no single scattering, no other shapes): the rays evaluated (one
-    #: kernel), gathered into tile order, marched, and the march's results gathered back to pixel order (a third
-    #: kernel), the same image bit for bit. The throughput benchmark's march kernel 0.94 of its time, the frame's
-    #: 0.94 to 0.97 (BENCHMARKS.md, "review194"). False: the rays in Mitsuba's order, one kernel (the code before).
-    #: CUDA's warps are left as they are (32 rays of a row, no kernel split)
+    #: a render's camera rays marched in 4 x 4 pixel tiles (:func:`_tile_lanes`, review194), on the LLVM backend,
+    #: in a render of :attr:`tile_lanes_min` to :attr:`tile_lanes_max` rays that keeps no state (no gradient
+    #: follows), through the box test with no per-ray inputs but the rays' (no single scattering, no other shapes):
+    #: the rays evaluated (one kernel), gathered into tile order, marched, and the march's results gathered back to
+    #: pixel order (a third kernel), the same image bit for bit. The throughput benchmark's march kernel 0.94 of its
+    #: time, the frame's 0.95 (BENCHMARKS.md, "review194"). False: the rays in Mitsuba's order, one kernel (the code
+    #: before). CUDA's warps are left as they are (32 rays of a row, no kernel split)
     tile_lanes = True
     #: :attr:`tile_lanes`: the fewest rays a render tiles (below, two more kernels cost more than a packet's idle
-    #: lanes)
+    #: lanes) and the most (the rays and results held between the kernels, and the two permutations, are about 70
+    #: bytes a ray, 18 MiB at 512^2 and 1 spp, 290 MiB at this bound, where the one kernel held none of them)
     tile_lanes_min = 65536
+    tile_lanes_max = 1 << 22
     #: a medium in a shape that is not its grid's box: the forward render of an image whose gradient follows
     #: keeps the rays' pieces inside the shape (:meth:`trace`'s ``keep["intervals"]``, 8 bytes a piece and
     #: ray; 16 with :attr:`exact_pieces`), with its final state or alone (:meth:`keeps_pieces`), and the backward
@@ -2176,12 +2178,13 @@ class VolumeRenderer:
     def _lane_order(self, scene, ray, plan: MarchPlan):
         """``(perm, inverse)`` (``mi.UInt32``): the camera rays' lanes in pixel tiles for :meth:`trace`'s box test
         (:attr:`tile_lanes`, :func:`_tile_lanes`), or None where the rays stay in Mitsuba's order: another backend
-        than LLVM, fewer than :attr:`tile_lanes_min` rays, a symbolic scope (a loop or call that cannot evaluate),
-        a plan with inputs of its own per ray or a loop of kernels (single scattering, a gradient's marks, an
-        evaluated loop), or rays that are not one film's pixels times its samples (a radiancemeter's, a pass of
-        ``samples_per_pass``)."""
+        than LLVM, fewer than :attr:`tile_lanes_min` rays or more than :attr:`tile_lanes_max`, a symbolic scope (a
+        loop or call that cannot evaluate), a plan with inputs of its own per ray or a loop of kernels (single
+        scattering, a gradient's marks, an evaluated loop), or rays that are not one film's pixels times its samples
+        (a radiancemeter's, a pass of ``samples_per_pass``)."""
         n = dr.width(ray.o)
-        if (not self.tile_lanes or n < self.tile_lanes_min or dr.backend_v(mi.Float) != dr.JitBackend.LLVM
+        if (not self.tile_lanes or not self.tile_lanes_min <= n <= self.tile_lanes_max
+                or dr.backend_v(mi.Float) != dr.JitBackend.LLVM
                 or dr.flag(dr.JitFlag.SymbolicScope) or plan.source is not None or plan.marks is not None
                 or plan.loop_mode is not None):
             return None

@@ -120,22 +120,26 @@ def test_tiled_march_changes_no_pixel_and_no_sample(rng, monkeypatch, options, k
     np.testing.assert_array_equal(tiled_steps, rows_steps)
 
 
-@pytest.mark.parametrize("case", ["scattering", "opacity_aov", "few_rays"])
+@pytest.mark.parametrize("case", ["scattering", "opacity_aov", "few_rays", "many_rays"])
 def test_rays_stay_in_mitsubas_order_where_tiles_do_not_apply(rng, monkeypatch, case):
     """Single scattering (its plan has a source: shadow marches from each sample, the environment's draws per
-    ray), an opacity AOV (the march keeps its compositing state) and a render below ``tile_lanes_min`` rays march
+    ray), an opacity AOV (the march keeps its compositing state), a render below ``tile_lanes_min`` rays (260 of
+    65536) and one above ``tile_lanes_max`` (here set to 259, for the memory the evaluated rays would take) march
     in Mitsuba's order: no tiled march runs, the image is the one with tiles off."""
     options = {"tf": "none"} if case == "scattering" else ({"opacity_aov": True} if case == "opacity_aov" else {})
     scene = _scene(rng, options, albedo=0.7 if case == "scattering" else 0.0)
     renderer = scene.integrator().renderer
-    if case == "few_rays":
+    if case in ("few_rays", "many_rays"):
         from rcq.renderer import VolumeRenderer
 
+        if case == "many_rays":
+            monkeypatch.setattr(renderer, "tile_lanes_min", 1)
+            monkeypatch.setattr(renderer, "tile_lanes_max", 20 * 13 - 1)
         calls = []
         tiled = VolumeRenderer._march_tiled
         monkeypatch.setattr(VolumeRenderer, "_march_tiled",
                             staticmethod(lambda *a, **k: calls.append(1) or tiled(*a, **k)))
-        assert renderer.tile_lanes and 20 * 13 < renderer.tile_lanes_min
+        assert renderer.tile_lanes and not renderer.tile_lanes_min <= 20 * 13 <= renderer.tile_lanes_max
         img = render(scene)
         assert calls == []
         monkeypatch.setattr(renderer, "tile_lanes", False)
@@ -149,26 +153,31 @@ def test_rays_stay_in_mitsubas_order_where_tiles_do_not_apply(rng, monkeypatch, 
 
 def test_gradient_render_marches_in_mitsubas_order(rng, monkeypatch):
     """A user differentiates the image by the grid (mi.render(scene, params), dr.backward): the forward render
-    keeps its final state for the backward pass, so its rays are not tiled, and the gradient is the one with tiles
-    off bit for bit."""
+    keeps its final state for the backward pass, so its rays are not tiled (no tiled march runs), and the image
+    and gradient are the ones with tiles off: the image bit for bit, the gradient to the spread of its scatter-adds
+    (two threads add in an order of their own: two runs with the same code differ by up to 6e-8 of 0.08 here)."""
     scene = _scene(rng, {})
     renderer = scene.integrator().renderer
     from rcq.renderer import VolumeRenderer
 
     calls = []
     tiled = VolumeRenderer._march_tiled
-    monkeypatch.setattr(VolumeRenderer, "_march_tiled", staticmethod(lambda *a, **k: calls.append(1) or tiled(*a, **k)))
+    monkeypatch.setattr(VolumeRenderer, "_march_tiled",
+                        staticmethod(lambda *a, **k: calls.append(1) or tiled(*a, **k)))
     monkeypatch.setattr(renderer, "tile_lanes_min", 1)
-    grads = []
+    grads, images = [], []
     for on in (True, False):
         monkeypatch.setattr(renderer, "tile_lanes", on)
         params = mi.traverse(scene)
         key = "cube.interior_medium.sigma_t.data"
         dr.enable_grad(params[key])
         img = mi.render(scene, params)
+        images.append(np.array(img))
         dr.backward(dr.sum(img * img))
         grads.append(np.array(dr.grad(params[key])))
         dr.disable_grad(params[key])
     assert calls == []
-    assert np.abs(grads[0]).max() > 0
-    np.testing.assert_array_equal(grads[0], grads[1])
+    top = np.abs(grads[1]).max()
+    assert top > 0
+    np.testing.assert_array_equal(images[0], images[1])
+    np.testing.assert_allclose(grads[0], grads[1], rtol=0, atol=1e-5 * top)
