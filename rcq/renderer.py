@@ -1930,10 +1930,11 @@ class VolumeRenderer:
     #: before). CUDA's warps are left as they are (32 rays of a row, no kernel split)
     tile_lanes = True
     #: :attr:`tile_lanes`: the fewest rays a render tiles (below, two more kernels cost more than a packet's idle
-    #: lanes) and the most (the rays and results held between the kernels, and the two permutations, are about 70
-    #: bytes a ray, 18 MiB at 512^2 and 1 spp, 290 MiB at this bound, where the one kernel held none of them)
+    #: lanes) and the most (the rays and results held between the kernels, and the two permutations, are about 50
+    #: bytes a ray that the one kernel did not hold: the throughput render's peak RSS 282 -> 296 MiB at 512^2,
+    #: 313 -> 525 MiB at 1024^2 and 4 spp, 4 M rays; this bound, 2 M rays, a 1920 x 1080 frame, about 100 MiB)
     tile_lanes_min = 65536
-    tile_lanes_max = 1 << 22
+    tile_lanes_max = 1 << 21
     #: a medium in a shape that is not its grid's box: the forward render of an image whose gradient follows
     #: keeps the rays' pieces inside the shape (:meth:`trace`'s ``keep["intervals"]``, 8 bytes a piece and
     #: ray; 16 with :attr:`exact_pieces`), with its final state or alone (:meth:`keeps_pieces`), and the backward
