@@ -7,12 +7,13 @@ later frames) and millions of samples per second (samples actually taken,
 counted by the kernel itself in an untimed frame of the same rays: the timed
 frames run without the counter, as a user's render does).
 
-In the same process and alternating, frame by frame: the same render as
+In the same process and alternating, frame by frame (each round starting with the next): the same render as
 main's march does it (:class:`rcq.volume.lookup.DataLookup` swapped in for
 the bricked :class:`rcq.volume.packed.PackedLookup`, and no read-ahead,
 ``rcq.march.march.READ_AHEAD``),
 the loop that only does main's trilinear lookup, and the plain Dr.Jit
-march (benchmarks/baseline.py). Issue 19's goals are the ratios to these.
+march (benchmarks/baseline.py). Issue 19's goals are the ratios to these. Also the render with its rays in
+Mitsuba's row order (``VolumeRenderer.tile_lanes`` off: before review194), its image checked equal.
 
     python benchmarks/throughput.py [--n 256] [--res 512] [--f 2] [--frames 5] [--json out.json]
 """
@@ -99,14 +100,25 @@ def main(argv=None) -> int:
         return run
 
     img_main = np.array(as_main(frame)())
-    runs = {"packed": frame, "main_lookup": as_main(frame), "lookup_only": lookup_only,
+
+    def rows():
+        """The render with the rays in Mitsuba's row order (review194's tiles off: the code before it)."""
+        renderer.tile_lanes = False
+        try:
+            return frame()
+        finally:
+            renderer.tile_lanes = type(renderer).tile_lanes
+
+    img_rows = np.array(rows())
+    runs = {"packed": frame, "rows": rows, "main_lookup": as_main(frame), "lookup_only": lookup_only,
             "nearest_only": nearest_only, "plain_march": plain,
             "plain_march_same_grid": plain_same}
     t = {k: [] for k in runs}
-    for _ in range(args.frames):  # alternating: the machine's speed drifts
-        for k, fn in runs.items():
+    names = list(runs)
+    for r in range(args.frames):  # alternating: the machine's speed drifts; each round starts with the next one
+        for k in names[r % len(names):] + names[:r % len(names)]:  # (review194: the first of a round ran slowest)
             t0 = time.perf_counter()
-            fn()
+            runs[k]()
             t[k].append(time.perf_counter() - t0)
     renderer.count_samples = True
     frame()
@@ -129,6 +141,7 @@ def main(argv=None) -> int:
     vs_plain_same = paired("plain_march_same_grid", "packed") * samples / same_samples
     same_rate = same_samples / statistics.median(t["plain_march_same_grid"]) / 1e6
     vs_main = paired("main_lookup", "packed")
+    vs_rows = paired("rows", "packed")
     result = {
         "benchmark": "throughput",
         "date": time.strftime("%Y-%m-%d"),
@@ -161,6 +174,9 @@ def main(argv=None) -> int:
         "rate_vs_lookup_only": vs_lookup,
         "main_lookup_msamples_per_s": samples / statistics.median(t["main_lookup"]) / 1e6,
         "speedup_vs_main_lookup": vs_main,
+        "rows_msamples_per_s": samples / statistics.median(t["rows"]) / 1e6,
+        "speedup_vs_rows": vs_rows,
+        "image_equal_to_rows": bool(np.array_equal(img_packed, img_rows)),
         "times_s": t,
     }
     print(f"{args.order}/{args.interpolation}/{args.shading}/{args.compositing}/{args.bits} bits, "
@@ -173,7 +189,9 @@ def main(argv=None) -> int:
           f"{vs_plain_same:.2f}; loops that only "
           f"look the data up: trilinear {ceiling['trilinear']:.0f} (ratio {vs_lookup:.2f}), nearest "
           f"{ceiling['nearest']:.0f} M samples/s; as main's march {result['main_lookup_msamples_per_s']:.0f} "
-          f"M samples/s (packed is {vs_main:.2f}x as fast; image equal: {result['image_equal_to_main_lookup']})")
+          f"M samples/s (packed is {vs_main:.2f}x as fast; image equal: {result['image_equal_to_main_lookup']}); "
+          f"the rays in rows (review194's tiles off) {result['rows_msamples_per_s']:.0f} M samples/s (tiles "
+          f"{vs_rows:.3f}x as fast; image equal: {result['image_equal_to_rows']})")
     save_json(args.json, result)
     return 0
 
