@@ -1922,8 +1922,9 @@ class VolumeRenderer:
     #: :meth:`keeps_final`: False, never (the backward pass marches its primal)
     keep_final = True
     #: a render's camera rays marched in 4 x 4 pixel tiles (:func:`_tile_lanes`, review194), on the LLVM backend,
-    #: in a render of :attr:`tile_lanes_min` to :attr:`tile_lanes_max` rays that keeps no state (no gradient
-    #: follows), through the box test with no per-ray inputs but the rays' (no single scattering, no other shapes):
+    #: in a render of :attr:`tile_lanes_min` to :attr:`tile_lanes_max` rays that keeps no state (not the forward
+    #: render of a reverse-mode gradient; forward mode's march is tiled, its tangents gathered with its values),
+    #: through the box test with no per-ray inputs but the rays' (no single scattering, no other shapes):
     #: the rays evaluated (one kernel), gathered into tile order, marched, and the march's results gathered back to
     #: pixel order (a third kernel), the same image bit for bit. The throughput benchmark's march kernel 0.94 of its
     #: time, the frame's 0.95 (BENCHMARKS.md, "review194"). False: the rays in Mitsuba's order, one kernel (the code

@@ -181,3 +181,37 @@ def test_gradient_render_marches_in_mitsubas_order(rng, monkeypatch):
     assert top > 0
     np.testing.assert_array_equal(images[0], images[1])
     np.testing.assert_allclose(grads[0], grads[1], rtol=0, atol=1e-5 * top)
+
+
+@pytest.mark.parametrize("key", ["cube.interior_medium.sigma_t.data", "integrator.tf_points_alpha"])
+def test_forward_mode_tangent_is_the_same_with_tiles(rng, monkeypatch, key):
+    """A user takes a forward-mode derivative of the image (``dr.set_grad`` on the grid's data or the TF's
+    opacities, ``mi.render(scene, params)``, ``dr.forward_to(img)``): the derivative's march keeps no state, so it
+    is tiled (from 1 ray here), the gathers carrying the tangents both ways, and the tangent image is the one with
+    tiles off bit for bit, and not zero. Before review194 there were no tiles (no tiled march ran)."""
+    from rcq.renderer import VolumeRenderer
+
+    scene = _scene(rng, {})
+    renderer = scene.integrator().renderer
+    monkeypatch.setattr(renderer, "tile_lanes_min", 1)
+    calls = []
+    tiled = VolumeRenderer._march_tiled
+    monkeypatch.setattr(VolumeRenderer, "_march_tiled",
+                        staticmethod(lambda *a, **k: calls.append(1) or tiled(*a, **k)))
+    out, runs = [], []
+    for on in (True, False):
+        monkeypatch.setattr(renderer, "tile_lanes", on)
+        calls.clear()
+        params = mi.traverse(scene)
+        dr.enable_grad(params[key])
+        params.update()
+        tangent = np.random.default_rng(194).normal(size=np.array(params[key]).shape).astype(np.float32)
+        dr.set_grad(params[key], type(params[key])(tangent))
+        img = mi.render(scene, params=params, seed=4)
+        dr.forward_to(img)
+        out.append(np.array(dr.grad(img)))
+        runs.append(len(calls))
+        dr.disable_grad(params[key])
+    assert runs[0] >= 1 and runs[1] == 0
+    assert np.abs(out[1]).max() > 1e-3
+    np.testing.assert_array_equal(out[0], out[1])
