@@ -59,6 +59,7 @@ from rcq.march.adjoint import (
 )
 from rcq.march.adjoint_tf import (
     PreAdjoint,
+    TableAdjoint,
     TFAdjoint,
     classification_adjoint,
     explicit_classifier,
@@ -119,7 +120,7 @@ from rcq.volume.grid import (
 )
 from rcq.volume.lookup import PAD, DataLookup, fold_padding
 from rcq.volume.packed import CellBricks, PackedLookup, TensorCells, TensorLookup
-from rcq.volume.preintegrate import make_table, table_range
+from rcq.volume.preintegrate import PreintegrationTable, make_table, table_range
 
 
 def _rgb_only() -> None:
@@ -1955,6 +1956,8 @@ class VolumeRenderer:
             return False
         if opts.order == "pre":
             return self._classified_for_gradient(scene, inputs) is None
+        if opts.order == "preintegrated":
+            return self.tf_final_preintegrated
         if opts.order != "post":
             return False
         # (the one pass's explicit adjoint takes the TF's arrays with at most the Phong coefficients)
@@ -1987,6 +1990,11 @@ class VolumeRenderer:
     #: :meth:`_tf_final_plan`: False, the forward render evaluates the TF from the options' points (the
     #: gradient of the TF's arrays then marches its primal again, as before review82)
     tf_final_plan = True
+    #: ``order='preintegrated'`` (review192): :meth:`_tf_final_plan` holds there too, the forward render marching the
+    #: gradient plan (the same table, its lookups carrying the entries' zero-valued adjoint variables) and keeping
+    #: its final state, so that the TF gradient's backward pass replays from it without a primal march of its own;
+    #: False: the backward pass marches its primal again (the code before)
+    tf_final_preintegrated = True
 
     def _tf_one_pass(self, opts, tf_inputs, rays: int) -> bool:
         """The linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass"), for
@@ -2460,6 +2468,11 @@ class VolumeRenderer:
                     replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
                                            absolute=self.tf_explicit_absolute, direct=direct)
                     plan = dataclasses.replace(plan, classify=classify)
+                elif (self.table_explicit and type(plan.table) is PreintegrationTable and not plan.table._attached
+                      and getattr(plan.table, "_tf_delta", None) is not None and set(inputs) <= set(TF_ARRAYS)):
+                    # pre-integrated, the TF's arrays alone: the table entries' adjoint written out (review192)
+                    replay.tf = TableAdjoint(plan.table)
+                    plan = dataclasses.replace(plan, table=replay.tf.explicit_table())
                 elif tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
                     tf = plan.opts.tf
                     replay.tf = TFAdjoint(tf.points.shape[0], drop=self.tf_explicit_drop,
@@ -2518,8 +2531,9 @@ class VolumeRenderer:
                 with dr.resume_grad():  # the classified grid's gradient through the classification (by AD)
                     dr.backward_from(dr.sum(rgba.array * replay.tf.grad),
                                      flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-            elif getattr(plan.table, "_tf_delta", None) is not None:  # pre-integrated: the entries' adjoint
-                gc, ga = plan.table.tf_gradient()  # to the TF's points (rcq.volume.preintegrate.tf_adjoint)
+            elif isinstance(replay.tf, TableAdjoint) or getattr(plan.table, "_tf_delta", None) is not None:
+                # pre-integrated: the entries' adjoint to the TF's points (rcq.volume.preintegrate.tf_adjoint)
+                gc, ga = replay.tf.gradient() if isinstance(replay.tf, TableAdjoint) else plan.table.tf_gradient()
                 tf = plan.opts.tf
                 with dr.resume_grad():
                     loss = dr.zeros(mi.Float, 1)
@@ -2588,6 +2602,10 @@ class VolumeRenderer:
     tf_one_pass = True
     #: the one pass's per-ray rows (16 bytes per ray and TF point) up to this size; above it, two passes
     tf_one_pass_bytes = 1 << 30
+    #: pre-integrated, the TF's colours or opacities alone asked (a table of one length, no data gradient): the table
+    #: entries' adjoint written out in the replay (:class:`rcq.march.adjoint_tf.TableAdjoint`, review192); False:
+    #: through Dr.Jit's AD of the lookups' zero-valued entries (review159's, the code before)
+    table_explicit = True
     #: tests only: the one pass leaves out the final state's share (a deliberately wrong adjoint)
     tf_one_pass_drop_q = False
     #: tests only: a partial the explicit TF adjoint leaves out (:class:`rcq.march.adjoint_tf.TFAdjoint`)

@@ -115,11 +115,12 @@ import drjit as dr
 import mitsuba as mi
 
 from rcq.march.adjoint import colour_weight, packet_mode, segment_weights
-from rcq.optics.opacity import TAU_MAX
+from rcq.optics.opacity import TAU_MAX, neg_log1m
 from rcq.optics.shade import blinn_phong_factors, view_vector
 from rcq.volume.classify import voxel_values
 from rcq.volume.gradient import gradient
 from rcq.volume.lookup import PAD, ChannelLookup, corner_weights
+from rcq.volume.preintegrate import OPAQUE_SWITCH, _corner_indices, _depth_terms, depth_shares
 
 NO_SEGMENT = 0xFFFFFFFF
 
@@ -631,3 +632,130 @@ def classification_adjoint(grid, opts, lights, view, tf, color, alpha, grad_rgba
     i = dr.arange(mi.UInt32, K) * 4
     o = [dr.gather(mi.Float, out, i + j) for j in range(4)]
     return mi.Color3f(o[0], o[1], o[2]), o[3]
+
+
+# -- pre-integrated: the table entries' adjoint, written out (review192) ---------------------------------------------
+class TableAdjoint:
+    r"""The pre-integration table's explicit adjoint (review192): the replay's gradient of each table entry (its
+    :math:`(C_r, C_g, C_b, \alpha)`, :attr:`grad`, 4 per entry, and, with the table's depths, its optical depth
+    :math:`\tau_e`, :attr:`grad_tau`) summed by one 4-wide scatter-add per bilinear corner of each sample, as
+    Dr.Jit's AD summed it into the gradient of the zero-valued entries ``Z`` of
+    :meth:`~rcq.volume.preintegrate.PreintegrationTable.tf_carried` (the replay through AD: the lookup's and the
+    depth's backward pass per sample), which :meth:`gradient` then carries to the TF's points
+    (:func:`~rcq.volume.preintegrate.tf_adjoint`).
+
+    **The chain.** A segment's entry is the bilinear lookup :math:`E = \sum_k W_k E_k` of its four corners (the
+    texture's bits; :func:`~rcq.volume.preintegrate._corner_indices` gives the corners and weights the AD path's
+    ``Z`` gathers took), its colour :math:`c = R\,\iota` with :math:`\iota = 1/\alpha` (0 where
+    :math:`\alpha = 0`, the lookup's select) and its depth :math:`\tau = -\ln(1-\alpha)\,r` (r the segment's
+    length over the step; :func:`~rcq.optics.opacity.neg_log1m`). With the replay's weights :math:`w_c`,
+    :math:`w_\tau` (:func:`~rcq.march.adjoint.segment_weights`, the loss's derivative
+    :math:`w_\tau\,\min(\tau, \tau_{max}) + w_c\cdot c` per sample):
+
+    .. math::
+
+        \frac{\partial\mathcal L}{\partial R} = w_c\,\iota,\qquad
+        \frac{\partial\mathcal L}{\partial\alpha} = w_\tau\,[\tau \le \tau_{max}]\,
+            \frac{r\,[0 < \alpha < 1]}{1 - \alpha} - \sum_{ch} w_{c,ch}\,R_{ch}\,\iota^2,
+
+    the second term the derivative of :math:`\iota` (Dr.Jit's of ``rcp``, :math:`-\iota^2`, where
+    :math:`\alpha > 0`), written :math:`-(w_c\,\iota)\cdot c`; the brackets are Dr.Jit's derivatives of
+    ``neg_log1m``'s clip and selects (as :mod:`rcq.march.adjoint_tf`'s module docstring derives them; its series
+    below 1/16 differentiates to :math:`(1 - \alpha^7)/(1-\alpha)`, within :math:`2^{-28}` of the
+    :math:`1/(1-\alpha)` taken here). Each corner takes :math:`W_k` times them. Where the segment is partial and
+    :math:`\alpha \ge` :data:`~rcq.volume.preintegrate.OPAQUE_SWITCH` (the table's depths,
+    :meth:`~rcq.volume.preintegrate.PreintegrationTable.partial_depth`), :math:`\tau = (m - \ln S)\,r` does not
+    depend on :math:`\alpha`: each corner's depth takes :math:`w_\tau\,[\tau \le \tau_{max}]\,r\,W_k
+    e^{m - \tau_k}/S` (:func:`~rcq.volume.preintegrate.depth_shares`) instead. The same terms as the AD path's
+    in another order: equal to float32 rounding.
+
+    What it saves (MNI, 256^2, 7-point TF): the AD path's backward pass of the lookup per sample, whose replay
+    kernel took 1.5 to 1.8 times the forward's march (BENCHMARKS.md, "review192")."""
+
+    SKIP_CLEAR = True
+
+    def __init__(self, table):
+        self.table = table
+        n = table.n
+        self.grad = dr.zeros(mi.Float, 4 * n * n)
+        self.grad_tau = None if table.depth is None else dr.zeros(mi.Float, n * n)
+
+    def wrap(self, acc):
+        return acc
+
+    def unwrap(self, state):
+        return state
+
+    def compositor(self, comp):
+        return comp
+
+    def explicit_table(self):
+        """The table as the replay's march reads it: ``lookup(s_f, s_b) -> (colour, alpha, info)`` and
+        ``partial_depth(s_f, s_b, alpha, ratio, partial, info) -> (tau, info)``, the primal's bits."""
+        return _ExplicitTable(self.table)
+
+    def gradient(self):
+        """``(grad_color (K, 3), grad_alpha (K,))`` (NumPy): :attr:`grad` carried to the TF's points."""
+        return self.table.tf_gradient(given=(self.grad, self.grad_tau))
+
+    def stepper(self, replay, comp):
+        """``step(acc, tau, color, info) -> acc``: the compositing step and the entries' adjoint scattered
+        (``info``: :class:`_ExplicitTable`'s ``(p, inv, da, we)``)."""
+        n, mode = self.table.n, packet_mode()
+
+        def step(acc, tau, color, info):
+            p, inv, da, we = info
+            new = comp.step(acc, tau, color)
+            w_tau, w_c = segment_weights(replay, acc, new, tau, color)
+            g_tau = dr.select(tau <= TAU_MAX, w_tau, 0.0)
+            g_c = w_c * inv
+            g_a = g_tau * da - dr.sum(g_c * color)
+            idx, W = _corner_indices(p, n, n)
+            # (inside the march's loop, which masks the scatters with its own active lanes; an entry of opacity 0
+            # has inv = 0 and da = 0, its adjoint 0: left out where SKIP_CLEAR)
+            live = (inv > 0.0) if self.SKIP_CLEAR else True
+            for i_k, w_k in zip(idx, W, strict=True):
+                dr.scatter_reduce(dr.ReduceOp.Add, self.grad, mi.Vector4f(g_c.x * w_k, g_c.y * w_k, g_c.z * w_k,
+                                                                          g_a * w_k), i_k, live, mode=mode)
+            if we is not None:
+                for i_k, we_k in zip(idx, we, strict=True):
+                    dr.scatter_reduce(dr.ReduceOp.Add, self.grad_tau, g_tau * we_k, i_k, live, mode=mode)
+            return new
+
+        return step
+
+
+class _ExplicitTable:
+    """A :class:`~rcq.volume.preintegrate.PreintegrationTable`'s lookups for :class:`TableAdjoint`'s replay: the
+    same arithmetic as its :meth:`~rcq.volume.preintegrate.PreintegrationTable.lookup` and
+    :meth:`~rcq.volume.preintegrate.PreintegrationTable.partial_depth` (less the zero-valued ``Z`` terms), with
+    what the adjoint needs of them."""
+
+    def __init__(self, table):
+        self.table = table
+
+    def lookup(self, s_f, s_b):
+        t = self.table
+        p = t._position(s_f, s_b)
+        r, g, b, alpha = t.texture.eval(p)
+        inv = dr.select(alpha > 0.0, dr.rcp(alpha), 0.0)
+        return mi.Color3f(r * inv, g * inv, b * inv), alpha, (p, inv)
+
+    def partial_depth(self, s_f, s_b, alpha, ratio, partial, info):
+        t = self.table
+        p, inv = info
+        tau = neg_log1m(alpha) * ratio
+        da = dr.select((alpha > 0.0) & (alpha < 1.0), dr.rcp(1.0 - alpha), 0.0) * ratio
+        if t.depth is None:
+            return tau, (p, inv, da, None)
+        nf = float(t.n)
+
+        def deep(p, ratio, tau, da):
+            W, tk, m, S = _depth_terms(t.depth, p, nf, nf)
+            return ((m - dr.log(S)) * ratio, mi.Float(0.0), *(we * ratio for we in depth_shares(W, tk, m, S)))
+
+        def shallow(p, ratio, tau, da):
+            return (tau, da, mi.Float(0.0), mi.Float(0.0), mi.Float(0.0), mi.Float(0.0))
+
+        out = dr.if_stmt((p, ratio, tau, da), partial & (alpha >= OPAQUE_SWITCH), deep, shallow)
+        return out[0], (p, inv, out[1], tuple(out[2:]))

@@ -301,6 +301,10 @@ MARK_AHEAD = True
 
 #: read each segment's value one iteration ahead where the classification allows (tests switch it off)
 READ_AHEAD = True
+#: the pre-integrated replay adds the front value's own lookup (its derivative, of value 0) to the carried value
+#: even where the data are not differentiated (a TF's gradient): the code before review192, which marched that
+#: lookup (8 gathers a sample) for nothing; False: only where the lookup is attached
+REPLAY_FRONT_ALWAYS = False
 
 #: (review177) where the march reads ahead, carry the next segment's length from the read-ahead's bounds instead of
 #: computing the segment's bounds again, and classify the value with the TF's finite-value form
@@ -495,16 +499,23 @@ def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length
         v_new = lookup.eval(a + b * (s if reverse else e))[0]
         if replaying:  # front to back only: the carried value is the front one
             v_here = lookup.eval(a + b * s)[0]
-            v_carried = v_carried + (v_here - dr.detach(v_here))
+            # with its own lookup's derivative added (of value 0) where the data are differentiated; else (review192)
+            # nothing: the lookup, unused, leaves the replay's kernel (8 gathers a sample less), the same bits
+            if REPLAY_FRONT_ALWAYS or dr.grad_enabled(v_here):
+                v_carried = v_carried + (v_here - dr.detach(v_here))
         v_front = v_new if reverse else v_carried
         v_back = v_carried if reverse else v_new
         v_carried = dr.detach(v_new) if replaying else v_new
-        color, alpha = table_lookup(v_front, v_back)
         # A segment shorter than the step (first with jitter, last: ``partial``) takes
         # the entry of its end values with its optical depth scaled by
         # its length: exact for a constant value. (Where the entry is nearly opaque, the depth
         # from the table's depths: float32's alpha is 1 from a depth of 16.6 on.)
-        tau = table_depth(v_front, v_back, alpha, length / dt, partial)
+        if tf_explicit:  # the entries' explicit adjoint (rcq.march.adjoint_tf.TableAdjoint): what it needs of them
+            color, alpha, after = table_lookup(v_front, v_back)
+            tau, after = table_depth(v_front, v_back, alpha, length / dt, partial, after)
+        else:
+            color, alpha = table_lookup(v_front, v_back)
+            tau = table_depth(v_front, v_back, alpha, length / dt, partial)
     elif cells and classify is not None:  # TF mode's replay by cells: the value's derivative, by the TF's slopes
         v, base, w = lookup.cell(a + b * t_mid)
         color, alpha, dc, da = classify.with_slopes(v)

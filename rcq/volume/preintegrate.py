@@ -1704,13 +1704,19 @@ class PreintegrationTable:
         out._tf_delta = (Z, Zt, color, alpha)
         return out
 
-    def tf_gradient(self):
+    def tf_gradient(self, given=None):
         """``(grad_color (K, 3), grad_alpha (K,))`` (NumPy): what the replay accumulated into the entries
-        (:meth:`tf_carried`) carried to the TF's points, summed over the tables (:func:`tf_adjoint`)."""
+        (:meth:`tf_carried`) carried to the TF's points, summed over the tables (:func:`tf_adjoint`). ``given``:
+        ``(g, g_tau)``, the entries' adjoint summed by the replay itself (:class:`rcq.march.adjoint_tf.TableAdjoint`:
+        4 per entry, and 1 per entry by its depth or None) instead of Z's gradient."""
         Z, Zt, color, alpha = self._tf_delta
-        with dr.resume_grad():
-            g = np.array(dr.grad(Z), np.float32)
-            gt = None if Zt is None else np.array(dr.grad(Zt), np.float32)
+        if given is not None:
+            g = np.array(given[0], np.float32)
+            gt = None if given[1] is None else np.array(given[1], np.float32)
+        else:
+            with dr.resume_grad():
+                g = np.array(dr.grad(Z), np.float32)
+                gt = None if Zt is None else np.array(dr.grad(Zt), np.float32)
         K = self.tf.points.shape[0]
         gc, ga = np.zeros((K, 3)), np.zeros(K)
         block, block_t = self.n * self.n * 4, self.n * self.n
@@ -1823,14 +1829,10 @@ def _rgba_lookup(tex, dtex, p, ends, cell):
     return out
 
 
-def _depth_lookup(depth, dtex, p, attached: bool, ends, nx: float, ny: float, cell, tf_delta=None):
-    r""":math:`-\ln(1 - \alpha)` of the bilinear lookup at the table position ``p`` of the depth texture
-    ``depth`` (``nx`` by ``ny`` texels), from its entries' depths by a log-sum-exp
-    (:meth:`PreintegrationTable._depth`, and :meth:`LeveledTable._depth` in a level's rows). Attached: the
-    derivative through the weights (``cell(p)``: ``(tx, ty, last)``, ``last`` None or where the lookup's upper
-    row belongs to the next level, its difference taken as 0) and, where ``ends`` (the range ends' offsets) is
-    given, through the entries' range derivatives ``dtex``."""
-    pd = dr.detach(p) if attached else p
+def _depth_terms(depth, pd, nx: float, ny: float):
+    r"""``(W, t, m, S)`` of :func:`_depth_lookup` at the detached position ``pd``: the bilinear weights, the four
+    corners' depths :math:`\tau_k`, the least depth m of weight > 0 and :math:`S = \sum_k W_k e^{m - \tau_k}`
+    (the depth is :math:`m - \ln S`)."""
     corners = depth.eval_fetch(pd)  # (x0, y0), (x1, y0), (x0, y1), (x1, y1)
     fx, fy = dr.fma(pd.x, nx, -0.5), dr.fma(pd.y, ny, -0.5)
     wx, wy = fx - dr.floor(fx), fy - dr.floor(fy)
@@ -1842,13 +1844,30 @@ def _depth_lookup(depth, dtex, p, attached: bool, ends, nx: float, ny: float, ce
     S = mi.Float(0.0)
     for w_k, t_k in zip(W, t, strict=True):
         S += dr.select(w_k > 0.0, w_k * dr.exp(m - t_k), 0.0)
+    return W, t, m, S
+
+
+def depth_shares(W, t, m, S):
+    r"""The derivative of the depth :math:`m - \ln S` (:func:`_depth_terms`) by each corner's depth:
+    :math:`W_k e^{m - \tau_k}/S` (0 for a corner of weight 0; m's own derivative cancels)."""
+    inv = dr.rcp(S)
+    return [dr.select(w_k > 0.0, w_k * dr.exp(m - t_k), 0.0) * inv for w_k, t_k in zip(W, t, strict=True)]
+
+
+def _depth_lookup(depth, dtex, p, attached: bool, ends, nx: float, ny: float, cell, tf_delta=None):
+    r""":math:`-\ln(1 - \alpha)` of the bilinear lookup at the table position ``p`` of the depth texture
+    ``depth`` (``nx`` by ``ny`` texels), from its entries' depths by a log-sum-exp
+    (:meth:`PreintegrationTable._depth`, and :meth:`LeveledTable._depth` in a level's rows). Attached: the
+    derivative through the weights (``cell(p)``: ``(tx, ty, last)``, ``last`` None or where the lookup's upper
+    row belongs to the next level, its difference taken as 0) and, where ``ends`` (the range ends' offsets) is
+    given, through the entries' range derivatives ``dtex``."""
+    pd = dr.detach(p) if attached else p
+    W, t, m, S = _depth_terms(depth, pd, nx, ny)
     out = m - dr.log(S)
     if tf_delta is not None:  # the derivative by the entries' depths (tf_carried): W_k e^{m - tau_k} / S each
         idx, _ = _corner_indices(dr.detach(pd), int(nx), int(ny))
-        inv = dr.rcp(S)
-        for w_k, t_k, i_k in zip(W, t, idx, strict=True):
-            we = dr.detach(dr.select(w_k > 0.0, w_k * dr.exp(m - t_k), 0.0) * inv)
-            out = out + we * dr.gather(mi.Float, tf_delta, i_k)
+        for we, i_k in zip(depth_shares(W, t, m, S), idx, strict=True):
+            out = out + dr.detach(we) * dr.gather(mi.Float, tf_delta, i_k)
     if not attached:
         return out
     # (a corner of weight 0 enters the slope at most as e^0: its one-sided derivative where p lies on its edge)
@@ -1987,9 +2006,9 @@ class LeveledTable:
         """:meth:`PreintegrationTable.tf_carried` of every level (Z over the stack's rows)."""
         return PreintegrationTable.tf_carried(self, color, alpha, d_color, d_alpha)
 
-    def tf_gradient(self):
+    def tf_gradient(self, given=None):
         """:meth:`PreintegrationTable.tf_gradient`, summed over the levels."""
-        return PreintegrationTable.tf_gradient(self)
+        return PreintegrationTable.tf_gradient(self, given)
 
     def range_derivative_textures(self):
         """``(D, D_tau)``: :meth:`PreintegrationTable.range_derivative_textures` of every level, stacked along
