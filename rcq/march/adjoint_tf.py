@@ -114,7 +114,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
-from rcq.march.adjoint import colour_weight, packet_mode, segment_weights
+from rcq.march.adjoint import PACKED_BUDGET, colour_weight, expand_copies, packet_mode, segment_weights
 from rcq.optics.opacity import TAU_MAX, neg_log1m
 from rcq.optics.shade import blinn_phong_factors, view_vector
 from rcq.volume.classify import voxel_values
@@ -672,7 +672,23 @@ class TableAdjoint:
     What it saves (MNI, 256^2, 7-point TF): the AD path's backward pass of the lookup per sample, whose replay
     kernel took 1.5 to 1.8 times the forward's march (BENCHMARKS.md, "review192")."""
 
+    #: the scatter-adds leave out the samples whose entry has opacity 0 (their adjoint is 0: 54 % of the MNI scan's
+    #: samples with its 7-point TF); False: every sample scatters (tests: the same sums)
     SKIP_CLEAR = True
+    #: how the scatter-adds run; None: :meth:`default_mode`
+    reduce_mode = None
+    #: tests only: ``"abs"`` sums the terms' magnitudes, ``"count"`` counts them (1 per corner of weight > 0)
+    magnitude = None
+
+    @staticmethod
+    def default_mode(n: int):
+        """LLVM: ``Expand`` (a copy of the entries' adjoint per thread, non-atomic packet adds) where the copies
+        (20 bytes per entry with the depths') fit :data:`rcq.march.adjoint.PACKED_BUDGET`, else ``Auto``
+        (Dr.Jit's choice; measured: the 64-point TF's table of 1024^2 entries, 16 MiB a copy, took 4.2 forward
+        marches by AD's atomics, 1.4 expanded); ``Auto`` elsewhere."""
+        if packet_mode() == dr.ReduceMode.Expand and 20 * n * n * expand_copies() <= PACKED_BUDGET:
+            return dr.ReduceMode.Expand
+        return dr.ReduceMode.Auto
 
     def __init__(self, table):
         self.table = table
@@ -701,7 +717,8 @@ class TableAdjoint:
     def stepper(self, replay, comp):
         """``step(acc, tau, color, info) -> acc``: the compositing step and the entries' adjoint scattered
         (``info``: :class:`_ExplicitTable`'s ``(p, inv, da, we)``)."""
-        n, mode = self.table.n, packet_mode()
+        n, magnitude = self.table.n, self.magnitude
+        mode = self.reduce_mode if self.reduce_mode is not None else self.default_mode(n)
 
         def step(acc, tau, color, info):
             p, inv, da, we = info
@@ -710,7 +727,15 @@ class TableAdjoint:
             g_tau = dr.select(tau <= TAU_MAX, w_tau, 0.0)
             g_c = w_c * inv
             g_a = g_tau * da - dr.sum(g_c * color)
+            if magnitude == "abs":  # (tests: the terms' magnitudes, the scale of a rounding bound)
+                g_tau, g_a = dr.abs(g_tau), dr.abs(g_tau * da) + dr.sum(dr.abs(g_c * color))
+                g_c = dr.abs(g_c)
+            elif magnitude == "count":  # (tests: 1 per term, the number of terms each entry sums)
+                g_tau, g_a, g_c = mi.Float(1.0), mi.Float(1.0), mi.Color3f(1.0)
             idx, W = _corner_indices(p, n, n)
+            if magnitude == "count":
+                W = [dr.select(w_k != 0.0, 1.0, 0.0) for w_k in W]
+                we = None if we is None else [dr.select(we_k != 0.0, 1.0, 0.0) for we_k in we]
             # (inside the march's loop, which masks the scatters with its own active lanes; an entry of opacity 0
             # has inv = 0 and da = 0, its adjoint 0: left out where SKIP_CLEAR)
             live = (inv > 0.0) if self.SKIP_CLEAR else True
