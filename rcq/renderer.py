@@ -693,12 +693,44 @@ def _check_piecewise_constant(opts, inputs: dict) -> None:
                           "the window's edges (tf_points), order='preintegrated', or shading='phong'")
 
 
+def _jit_indices(x) -> tuple:
+    """The Dr.Jit variable indices of a detached array's components (one for a ``mi.Float``)."""
+    x = dr.detach(x)
+    return (x.index,) if dr.depth_v(x) == 1 else tuple(c.index for c in x)
+
+
+#: (review192) the last options and arrays :func:`_check_tf_arrays` passed: ``(opts, ((key, indices, detached
+#: array), ...))``. The arrays are held, so that their indices are not reused and a write to one of them (a
+#: scatter, an assignment) gives the user's array a new index: the same options and indices are the values checked
+_TF_CHECKED = None
+#: :func:`_check_tf_arrays` takes the same options and the same arrays (their Dr.Jit indices) as checked; False:
+#: every call reads the arrays back (to NumPy), which waits for the kernels in flight: the backward pass of a TF
+#: gradient waited there for the forward render's march before tracing its replay (the code before review192)
+TF_CHECK_KEPT = True
+
+
 def _check_tf_arrays(opts, inputs: dict) -> None:
     """OptionError where an asked TF array (or Phong coefficient) does not hold the TF (the coefficient) the
     image is rendered with: the gradient
     would be another TF's (the arrays' values at the options' positions), or a raw size error. That happens
     when ``set_options`` (or a new ``tf_points``) came after ``mi.traverse``, or an assignment was not applied
-    by ``params.update()``."""
+    by ``params.update()``. The same options and arrays as the last check passed (:data:`_TF_CHECKED`) are not
+    read again."""
+    global _TF_CHECKED
+    keys = [k for k in PHONG_ARRAYS + TF_ARRAYS if k in inputs]
+    if not keys:
+        return
+    seen = tuple((k, _jit_indices(inputs[k])) for k in keys)
+    held = _TF_CHECKED
+    if TF_CHECK_KEPT and held is not None and held[0] is opts and tuple(h[:2] for h in held[1]) == seen:
+        return
+    _TF_CHECKED = None
+    _check_tf_values(opts, inputs)
+    _TF_CHECKED = (opts, tuple((k, i, dr.detach(inputs[k])) for k, i in seen))
+
+
+def _check_tf_values(opts, inputs: dict) -> None:
+    """:func:`_check_tf_arrays`' reading of the arrays."""
     for key in PHONG_ARRAYS:  # a coefficient alike: one value, the options'
         if key in inputs:
             given = np.array(dr.detach(inputs[key]), dtype=np.float32).ravel()

@@ -213,3 +213,66 @@ def test_the_entries_adjoint_expands_where_its_copies_fit():
     for n in (32, 256, 1024, 4096):
         assert TableAdjoint.default_mode(n) == (dr.ReduceMode.Expand if fits(n) else dr.ReduceMode.Auto), n
     assert TableAdjoint.default_mode(4096) == dr.ReduceMode.Auto  # 320 MiB a copy
+
+
+def test_the_backward_pass_reads_the_checked_tf_arrays_back_no_more(rng, restore):
+    """mi.render then dr.backward of the TF's arrays. Before (TF_CHECK_KEPT False): the backward pass read the
+    arrays back to NumPy to check them against the options (2 reads), which waited for the forward render's march
+    kernel before the replay was traced (MNI, loaded machine: 142 ms waited, the replay traced after). Now the
+    arrays the forward render checked, the same Dr.Jit variables under the same options, are not read again: no
+    read in the backward pass (the replay traced while the forward's kernel runs), and the same gradients."""
+    import rcq.renderer as renderer
+
+    scene, _ = _scene(np.random.default_rng(3), {"tf": "linear", "tf_points": PTS, "order": "preintegrated"})
+    w = _weights(scene, rng)
+    reads = []
+    orig = renderer._check_tf_values
+
+    def counted(opts, inputs):
+        reads.append(sorted(inputs))
+        return orig(opts, inputs)
+
+    restore.setattr(renderer, "_check_tf_values", counted)
+    out = {}
+    for kept in (False, True):
+        restore.setattr(renderer, "TF_CHECK_KEPT", kept)
+        params = mi.traverse(scene)
+        for k in KEYS:
+            dr.enable_grad(params[k])
+        params.update()
+        img = mi.render(scene, params=params, seed=4)
+        del reads[:]
+        dr.backward(dr.sum(img * mi.TensorXf(w)))
+        out[kept] = [np.array(dr.grad(params[k]), dtype=np.float64) for k in KEYS]
+        for k in KEYS:
+            dr.set_grad(params[k], 0)
+        print(f"TF_CHECK_KEPT={kept}: {len(reads)} reads of the arrays in the backward pass")
+        assert (len(reads) == 0) == kept
+    for a, b in zip(out[False], out[True], strict=True):
+        assert np.abs(a - b).max() <= 1e-5 * np.abs(a).max()
+
+
+def test_a_tf_array_written_after_a_checked_gradient_is_still_refused(rng):
+    """The check kept (TF_CHECK_KEPT): a gradient, then the user writes into the traversed opacities in place
+    (``dr.scatter``) or assigns new ones, without ``params.update()``. The image is rendered with the options' TF,
+    the arrays hold other values: refused as before (the write gives the array a new Dr.Jit variable, which the kept
+    check does not know), saying to call params.update()."""
+    from rcq.errors import OptionError
+    from tests.test_review7 import _innermost
+
+    key = "integrator.tf_points_alpha"
+    for how in ("scatter", "assign"):
+        scene, _ = _scene(np.random.default_rng(3), {"tf": "linear", "tf_points": PTS, "order": "preintegrated"})
+        w = _weights(scene, rng)
+        _gradient(scene, w)  # checked, and kept
+        params = mi.traverse(scene)
+        if how == "scatter":
+            dr.scatter(params[key], 0.6, 1)
+        else:
+            params[key] = mi.Float([0.3, 0.2, 0.8, 0.4])
+        dr.enable_grad(params[key])
+        with pytest.raises(Exception) as e:
+            img = mi.render(scene, params=params, seed=4)
+            dr.backward(dr.sum(img * mi.TensorXf(w)))
+        inner = _innermost(e.value)
+        assert isinstance(inner, OptionError) and "call params.update()" in str(inner), how
