@@ -84,9 +84,9 @@ def child(res: int, points: int, repeats: int, adjoint: str = "pieces") -> dict:
     adj = []
     orig = preintegrate.PreintegrationTable.tf_gradient
 
-    def timed(self):
+    def timed(self, *a, **k):  # (review192: tf_gradient(given) takes TableAdjoint's sums)
         t0 = time.perf_counter()
-        out = orig(self)
+        out = orig(self, *a, **k)
         adj.append(time.perf_counter() - t0)
         return out
 
