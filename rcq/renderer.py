@@ -59,6 +59,7 @@ from rcq.march.adjoint import (
 )
 from rcq.march.adjoint_tf import (
     PreAdjoint,
+    TableAdjoint,
     TFAdjoint,
     classification_adjoint,
     explicit_classifier,
@@ -119,7 +120,7 @@ from rcq.volume.grid import (
 )
 from rcq.volume.lookup import PAD, DataLookup, fold_padding
 from rcq.volume.packed import CellBricks, PackedLookup, TensorCells, TensorLookup
-from rcq.volume.preintegrate import make_table, table_range
+from rcq.volume.preintegrate import PreintegrationTable, make_table, table_range
 
 
 def _rgb_only() -> None:
@@ -744,12 +745,44 @@ def _check_piecewise_constant(opts, inputs: dict) -> None:
                           "the window's edges (tf_points), order='preintegrated', or shading='phong'")
 
 
+def _jit_indices(x) -> tuple:
+    """The Dr.Jit variable indices of a detached array's components (one for a ``mi.Float``)."""
+    x = dr.detach(x)
+    return (x.index,) if dr.depth_v(x) == 1 else tuple(c.index for c in x)
+
+
+#: (review192) the last options and arrays :func:`_check_tf_arrays` passed: ``(opts, ((key, indices, detached
+#: array), ...))``. The arrays are held, so that their indices are not reused and a write to one of them (a
+#: scatter, an assignment) gives the user's array a new index: the same options and indices are the values checked
+_TF_CHECKED = None
+#: :func:`_check_tf_arrays` takes the same options and the same arrays (their Dr.Jit indices) as checked; False:
+#: every call reads the arrays back (to NumPy), which waits for the kernels in flight: the backward pass of a TF
+#: gradient waited there for the forward render's march before tracing its replay (the code before review192)
+TF_CHECK_KEPT = True
+
+
 def _check_tf_arrays(opts, inputs: dict) -> None:
     """OptionError where an asked TF array (or Phong coefficient) does not hold the TF (the coefficient) the
     image is rendered with: the gradient
     would be another TF's (the arrays' values at the options' positions), or a raw size error. That happens
     when ``set_options`` (or a new ``tf_points``) came after ``mi.traverse``, or an assignment was not applied
-    by ``params.update()``."""
+    by ``params.update()``. The same options and arrays as the last check passed (:data:`_TF_CHECKED`) are not
+    read again."""
+    global _TF_CHECKED
+    keys = [k for k in PHONG_ARRAYS + TF_ARRAYS if k in inputs]
+    if not keys:
+        return
+    seen = tuple((k, _jit_indices(inputs[k])) for k in keys)
+    held = _TF_CHECKED
+    if TF_CHECK_KEPT and held is not None and held[0] is opts and tuple(h[:2] for h in held[1]) == seen:
+        return
+    _TF_CHECKED = None
+    _check_tf_values(opts, inputs)
+    _TF_CHECKED = (opts, tuple((k, i, dr.detach(inputs[k])) for k, i in seen))
+
+
+def _check_tf_values(opts, inputs: dict) -> None:
+    """:func:`_check_tf_arrays`' reading of the arrays."""
     for key in PHONG_ARRAYS:  # a coefficient alike: one value, the options'
         if key in inputs:
             given = np.array(dr.detach(inputs[key]), dtype=np.float32).ravel()
@@ -2026,6 +2059,8 @@ class VolumeRenderer:
             return False
         if opts.order == "pre":
             return self._classified_for_gradient(scene, inputs) is None
+        if opts.order == "preintegrated":
+            return self.tf_final_preintegrated
         if opts.order != "post":
             return False
         # (the one pass's explicit adjoint takes the TF's arrays with at most the Phong coefficients)
@@ -2058,6 +2093,11 @@ class VolumeRenderer:
     #: :meth:`_tf_final_plan`: False, the forward render evaluates the TF from the options' points (the
     #: gradient of the TF's arrays then marches its primal again, as before review82)
     tf_final_plan = True
+    #: ``order='preintegrated'`` (review192): :meth:`_tf_final_plan` holds there too, the forward render marching the
+    #: gradient plan (the same table, its lookups carrying the entries' zero-valued adjoint variables) and keeping
+    #: its final state, so that the TF gradient's backward pass replays from it without a primal march of its own;
+    #: False: the backward pass marches its primal again (the code before)
+    tf_final_preintegrated = True
 
     def _tf_one_pass(self, opts, tf_inputs, rays: int) -> bool:
         """The linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass"), for
@@ -2583,6 +2623,11 @@ class VolumeRenderer:
                     replay.tf = PreAdjoint(classify, dr.width(rgba.array), drop=self.tf_explicit_drop,
                                            absolute=self.tf_explicit_absolute, direct=direct)
                     plan = dataclasses.replace(plan, classify=classify)
+                elif (self.table_explicit and type(plan.table) is PreintegrationTable and not plan.table._attached
+                      and getattr(plan.table, "_tf_delta", None) is not None and set(inputs) <= set(TF_ARRAYS)):
+                    # pre-integrated, the TF's arrays alone: the table entries' adjoint written out (review192)
+                    replay.tf = TableAdjoint(plan.table)
+                    plan = dataclasses.replace(plan, table=replay.tf.explicit_table())
                 elif tf_inputs is not None:  # the linear TF's explicit adjoint (rcq.march.adjoint_tf)
                     tf = plan.opts.tf
                     replay.tf = TFAdjoint(tf.points.shape[0], drop=self.tf_explicit_drop,
@@ -2641,8 +2686,9 @@ class VolumeRenderer:
                 with dr.resume_grad():  # the classified grid's gradient through the classification (by AD)
                     dr.backward_from(dr.sum(rgba.array * replay.tf.grad),
                                      flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-            elif getattr(plan.table, "_tf_delta", None) is not None:  # pre-integrated: the entries' adjoint
-                gc, ga = plan.table.tf_gradient()  # to the TF's points (rcq.volume.preintegrate.tf_adjoint)
+            elif isinstance(replay.tf, TableAdjoint) or getattr(plan.table, "_tf_delta", None) is not None:
+                # pre-integrated: the entries' adjoint to the TF's points (rcq.volume.preintegrate.tf_adjoint)
+                gc, ga = replay.tf.gradient() if isinstance(replay.tf, TableAdjoint) else plan.table.tf_gradient()
                 tf = plan.opts.tf
                 with dr.resume_grad():
                     loss = dr.zeros(mi.Float, 1)
@@ -2711,6 +2757,10 @@ class VolumeRenderer:
     tf_one_pass = True
     #: the one pass's per-ray rows (16 bytes per ray and TF point) up to this size; above it, two passes
     tf_one_pass_bytes = 1 << 30
+    #: pre-integrated, the TF's colours or opacities alone asked (a table of one length, no data gradient): the table
+    #: entries' adjoint written out in the replay (:class:`rcq.march.adjoint_tf.TableAdjoint`, review192); False:
+    #: through Dr.Jit's AD of the lookups' zero-valued entries (review159's, the code before)
+    table_explicit = True
     #: tests only: the one pass leaves out the final state's share (a deliberately wrong adjoint)
     tf_one_pass_drop_q = False
     #: tests only: a partial the explicit TF adjoint leaves out (:class:`rcq.march.adjoint_tf.TFAdjoint`)
