@@ -236,6 +236,81 @@ def _clear_rays(rng, scene, h, n=48):
     raise AssertionError("no rays clear of the loss's kinks in 50 draws")
 
 
+# -- pre-integrated rays clear of the early termination's jump (review190) ------------------------------------
+# _kink_free walks post-classified samples; with order="preintegrated" a segment's depth is the table's, and the
+# loss jumps (not a kink: one segment more or fewer) where a ray's accumulated depth after some segment crosses
+# tau_stop = -ln(termination). RCQ_SEED=1452110437 (test_review159's hard TF, ray 4 of 48): the twin's depth
+# after a segment was 6.9077237, 3.2e-5 below tau_stop = 6.9077553; raising the first point's opacity by 3.4e-5
+# ends the ray there, the loss jumps by 2.25e-4, and the central difference at h = 1e-4 read 1.0572 for the
+# replay's -0.0685 (the one-sided differences at h = 1e-6: -1.4106e-3 for that ray on either side; the replay
+# -1.4106e-3). The guard is exact for the TF's values: the twin's segment depth is the lookup's
+# -ln sum_k W_k e^{-tau_k} (bilinear W >= 0, independent of the TF) of entries tau_k = Lambda int_0^1
+# -ln(1 - alpha(s(u))) du, alpha(s) = clip(sum_p hat_p(s) alpha_p, 0, 1) with hats >= 0: every accumulated depth
+# is non-decreasing in each opacity, and the colours do not enter it. So the number of segments a ray takes is
+# non-increasing in each opacity, and where it is the same with every opacity lowered by h and tau_stop raised
+# as with every opacity raised by h and tau_stop lowered, it is the same over the whole box [alpha - h,
+# alpha + h]^K, which holds every stencil of step h (central or one-sided) of any point's colour or opacity.
+# tau_stop is moved by 1e-4 of itself (the float32 kernel's deviation of the accumulated depth, _kink_free's
+# allowance), so that the kernel at the TF's own values takes the twin's segments.
+def _preintegrated_taken(scene, o, d, alpha, tau_stop):
+    """``(taken, T)``: the number of segments each ray composites in the twin (march_ref's pre-integrated loop:
+    uniform steps, maxt infinite) with the TF's opacities ``alpha`` and early termination at depth ``tau_stop``,
+    and its transmittance after them (march_ref's T where tau_stop is the scene's)."""
+    from rcq.march.march_ref import PreintegratedRef
+
+    R = scene.integrator().renderer
+    grid, opts = R.grid(scene), R.options.with_traversed({"tf_points_alpha": alpha})
+    assert opts.order == "preintegrated" and opts.error_target == 0.0
+    data = grid.stored_data()
+    M = np.asarray(grid.to_local, dtype=np.float64)
+    a, b = o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T
+    hit, t_near, t_far = unit_box_interval_ref(a, b)
+    t0, t1 = np.maximum(t_near, 0.0), t_far
+    active = hit & (t1 > t0)
+    dt = grid.voxel_length / opts.samples_per_voxel
+    n = np.where(active, segments.count(np.where(active, t0, 0.0), np.where(active, t1, 0.0), dt,
+                                        xp=segments.NUMPY), 0).astype(np.int64)
+    table = PreintegratedRef(grid, opts)
+    tau_acc, taken = np.zeros(len(o)), np.zeros(len(o), np.int64)
+    live = n > 0
+    for i in range(int(n.max(initial=0))):
+        s, e = segments.bounds(float(i), t0, t1, dt, n, xp=segments.NUMPY)
+        v_f = lookup_ref(data, a + b * s[:, None], grid.wrap, grid.filter)
+        v_b = lookup_ref(data, a + b * e[:, None], grid.wrap, grid.filter)
+        _, depth = table.lookup(v_f, v_b, depth=True)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tau = np.where(live & (e - s > 0.0), depth * ((e - s) / dt), 0.0)
+        taken += live
+        tau_acc = tau_acc + tau
+        live = live & (i + 1 < n) & (tau_acc < tau_stop)
+    return taken, np.exp(-tau_acc)
+
+
+def _clear_of_termination(scene, o, d, h):
+    """Whether each ray of a pre-integrated scene takes the same segments for every TF colour and opacity within
+    h of the scene's (see above)."""
+    opts = scene.integrator().renderer.options
+    if opts.termination <= 0.0:
+        return np.ones(len(o), bool)
+    tau_stop = -np.log(opts.termination)
+    a0 = opts.tf.points[:, 4].astype(np.float64)
+    most, _ = _preintegrated_taken(scene, o, d, np.clip(a0 - h, 0.0, 1.0), tau_stop * (1.0 + 1e-4))
+    least, _ = _preintegrated_taken(scene, o, d, np.clip(a0 + h, 0.0, 1.0), tau_stop * (1.0 - 1e-4))
+    return most == least
+
+
+def _clear_preintegrated_rays(rng, scene, h, n=48):
+    """Random rays (as :func:`_rays`) of a pre-integrated scene, those whose segments change within h of the
+    TF's values (:func:`_clear_of_termination`) drawn again."""
+    o, d = _rays(rng, n)
+    for _ in range(50):
+        bad = ~_clear_of_termination(scene, o, d, h)
+        if not bad.any():
+            return o, d
+        o[bad], d[bad] = _rays(rng, int(bad.sum()))
+    raise AssertionError("no rays clear of the early termination's jump in 50 draws")
+
+
 KEYS = {"data": "cube.interior_medium.sigma_t.data"}
 
 CASES = [

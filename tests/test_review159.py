@@ -26,7 +26,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from tests.test_gradients import PTS, _fd, _rays, _reverse, _scene, _twin_loss
+from tests.test_gradients import PTS, _clear_preintegrated_rays, _fd, _reverse, _scene, _twin_loss
 
 TOL = 2e-4
 # opacity 1 at the second point and 0 at the third: the hard cases
@@ -77,7 +77,8 @@ def test_reverse_tf_gradients_match_central_differences_of_the_twin(rng, integra
     as render_backward runs it). Before: OptionError. Now: within 2e-4 of max|fd| of the float64 twin's central
     differences (measured 4e-8 to 3e-7)."""
     data = _ends_exact(np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32))
-    o, d = _rays(rng, 48)
+    # (rays whose segments stay the same over the stencils: early termination's jump, review190)
+    o, d = _clear_preintegrated_rays(rng, _scene(rng, integrator, data=data)[0], h=1e-4)
     dL = rng.uniform(0, 1, (48, 3))
     for kind in ("tf_points_color", "tf_points_alpha"):
         scene, _ = _scene(rng, integrator, data=data)
@@ -106,9 +107,12 @@ def test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng):
     0.223 for rays that cross the voxel at exactly that value.)"""
     data = _ends_exact(np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32))
     integrator = {"tf": "linear", "tf_points": HARD, "order": "preintegrated"}
-    o, d = _rays(rng, 48)
-    dL = rng.uniform(0, 1, (48, 3))
     scene, _ = _scene(rng, integrator, data=data)
+    # rays whose segments stay the same over the stencils (review190: RCQ_SEED=1452110437 drew one whose depth
+    # lay 3.2e-5 below early termination's, and the central difference of alpha[0] read the loss's jump, 1.0572
+    # for the replay's -0.0685)
+    o, d = _clear_preintegrated_rays(rng, scene, h=1e-4)
+    dL = rng.uniform(0, 1, (48, 3))
     gc = _reverse(scene, "integrator.tf_points_color", o, d, dL)
     fd = _fd(scene, "tf_points_color", o, d, dL, h=1e-4)
     gc = gc.reshape(fd.shape)
