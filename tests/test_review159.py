@@ -184,7 +184,10 @@ def test_forward_mode_through_mi_render_agrees_with_reverse_mode(rng, integrator
 def test_the_table_adjoint_equals_the_tangents_dotted_and_misses_no_point(rng):
     """tf_adjoint (lanes only where a segment reaches a point's hat) against the full tangent tables of
     tf_tangents, one per point, dotted with the same adjoint over every entry: equal to float32 rounding (1e-5 of
-    the largest), on a 9-point TF, every entry's adjoint random: a lane left out would drop a share."""
+    the largest, every point's colours and opacity), on a 9-point TF, every entry's adjoint random: a lane left out
+    would drop a share (a term is some 1e-2 of the largest). Measured 2e-8 to 2e-7 of the largest; before review190
+    each point was held to 1e-5 of its own value, which a sum that cancels to 0.5 (its terms' magnitudes 584) missed
+    by float32 rounding alone in 3 seeds of 60."""
     from rcq.optics.transfer import LinearTF
     from rcq.volume.preintegrate import tf_adjoint, tf_tangents
 
@@ -195,16 +198,23 @@ def test_the_table_adjoint_equals_the_tangents_dotted_and_misses_no_point(rng):
     gt = rng.normal(size=n * n).astype(np.float32)
     gc, ga = tf_adjoint(tf, 0.0, 1.0, n, length, mi.Float(g), mi.Float(gt))
     G = g.reshape(-1, 4).astype(np.float64)
+    ref_c, ref_a = np.zeros((K, 3)), np.zeros(K)
     for p in range(K):
         dc, da = np.zeros((K, 3), np.float32), np.zeros(K, np.float32)
         dc[p] = 1.0
         dE, _ = tf_tangents(tf, 0.0, 1.0, n, length, mi.Color3f(*dc.T), mi.Float(da))
-        ref = (G[:, :3] * np.array(dE).reshape(-1, 4)[:, :3]).sum(axis=0)
-        assert np.abs(gc[p] - ref).max() <= 1e-5 * max(1.0, np.abs(ref).max())
+        ref_c[p] = (G[:, :3] * np.array(dE).reshape(-1, 4)[:, :3]).sum(axis=0)
         dc[p], da[p] = 0.0, 1.0
         dE, dT = tf_tangents(tf, 0.0, 1.0, n, length, mi.Color3f(*dc.T), mi.Float(da))
-        ref = (G * np.array(dE).reshape(-1, 4)).sum() + (gt * np.array(dT)).sum()
-        assert abs(ga[p] - ref) <= 1e-5 * max(1.0, abs(ref))
+        ref_a[p] = (G * np.array(dE).reshape(-1, 4)).sum() + (gt * np.array(dT)).sum()
+    # of the largest (review190): each point's sum has some hundred terms of either sign, each rounded in float32 to
+    # some 1e-7 of itself, and may cancel to well below them; a point's own value as the scale failed 5 % of seeds
+    # (RCQ_SEED=1671876395: 1.2e-5 off a sum of 0.52 whose terms' magnitudes add to 584, 2e-8 of them)
+    scale = max(1.0, np.abs(ref_c).max(), np.abs(ref_a).max())
+    print(f"max|gc - ref| {np.abs(gc - ref_c).max() / scale:.2e}, max|ga - ref| {np.abs(ga - ref_a).max() / scale:.2e} "
+          f"of the largest {scale:.3g}")
+    assert np.abs(gc - ref_c).max() <= 1e-5 * scale
+    assert np.abs(ga - ref_a).max() <= 1e-5 * scale
 
 
 def test_rcq_fit_takes_order_preintegrated(tmp_path, capsys):

@@ -19,6 +19,11 @@ segments change within h of the TF's values (the guard's derivation is in tests/
 accumulated depth is non-decreasing in every opacity, so two walks of the twin, every opacity lowered by h and
 raised by h, bound every stencil), as :func:`~tests.test_gradients._kink_free` does for the post-classified
 orders; test_review159's central differences take such rays.
+
+Found besides, running test_review159 under 60 seeds: its check of tf_adjoint against tf_tangents held each
+point to 1e-5 of its own gradient, which a sum of some hundred float32 terms that cancels misses by rounding
+alone (3 seeds of 60); now 1e-5 of the largest component, as its docstring says (a dropped entry still fails it:
+20 of 20 tried).
 """
 
 from __future__ import annotations
@@ -68,6 +73,14 @@ def test_the_replayed_seed_passes():
     the first opacity's gradient -0.0685 against the twin's central difference 1.0572. Now the ray whose depth
     lay 3.2e-5 below tau_stop is drawn again, and the gradient agrees within 2e-4 of max|fd|."""
     test_review159.test_opacities_of_zero_and_one_take_the_one_sided_derivative(np.random.default_rng(1452110437))
+
+
+def test_the_table_adjoint_check_of_a_cancelling_sum_passes():
+    """test_review159's tf_adjoint against tf_tangents with the rng of RCQ_SEED=1671876395 (found running that file
+    under 60 seeds: 3 failed). Before: AssertionError, point 4's opacity gradient 1.2e-5 off a sum of 0.523 held
+    to 1e-5 of itself, where its terms' magnitudes add to 584 (float32 rounding, 2e-8 of them). Now held to 1e-5
+    of the largest component (62.7) as its docstring says: 1.9e-7 of it."""
+    test_review159.test_the_table_adjoint_equals_the_tangents_dotted_and_misses_no_point(np.random.default_rng(1671876395))
 
 
 def test_the_failing_ray_crosses_early_termination_and_the_replay_is_right():
