@@ -116,8 +116,8 @@ def test_the_failing_ray_crosses_early_termination_and_the_replay_is_right():
 def test_the_guard_walks_the_twins_segments(rng):
     """The guard's walk (_preintegrated_taken) is the twin's: its transmittance after the segments it counts is
     march_ref's T to float64 rounding (1e-12 relatively, measured 0 to 1e-15) on 48 random rays of the hard
-    scene, at the TF's opacities and at every opacity raised by 1e-2; raising the opacities takes no ray more
-    segments (the monotonicity the guard rests on)."""
+    scene, at the TF's opacities and at every opacity raised by 1e-2, 0.1 and 0.3; each raise takes no ray more
+    segments (the monotonicity the guard rests on), and some fewer."""
     scene, _ = _scene(rng, INTEGRATOR, data=_data())
     R = scene.integrator().renderer
     grid, opts = R.grid(scene), R.options
@@ -125,12 +125,16 @@ def test_the_guard_walks_the_twins_segments(rng):
     o, d = _rays(rng, 48)
     a0 = opts.tf.points[:, 4].astype(np.float64)
     counts = []
-    for a in (a0, np.clip(a0 + 1e-2, 0.0, 1.0)):
+    for e in (0.0, 1e-2, 0.1, 0.3):
+        a = np.clip(a0 + e, 0.0, 1.0)
         taken, T = _preintegrated_taken(scene, o, d, a, -np.log(opts.termination))
         _, T_ref = march_ref(grid, opts.with_traversed({"tf_points_alpha": a}), o, d, lights=lights, view=view)
         assert np.allclose(T, T_ref, rtol=1e-12, atol=0.0)
         counts.append(taken)
-    assert np.all(counts[1] <= counts[0]) and np.any(counts[1] < counts[0])
+    pairs = list(zip(counts[:-1], counts[1:], strict=True))
+    print("rays taking fewer segments at each raise:", [int(np.sum(b < a)) for a, b in pairs])
+    assert all(np.all(b <= a) for a, b in pairs)
+    assert np.sum(counts[-1] < counts[0]) >= 5  # (not vacuous)
 
 
 BASE = np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32)
