@@ -250,8 +250,10 @@ def _clear_rays(rng, scene, h, n=48):
 # non-increasing in each opacity, and where it is the same with every opacity lowered by h and tau_stop raised
 # as with every opacity raised by h and tau_stop lowered, it is the same over the whole box [alpha - h,
 # alpha + h]^K, which holds every stencil of step h (central or one-sided) of any point's colour or opacity.
-# tau_stop is moved by 1e-4 of itself (the float32 kernel's deviation of the accumulated depth, _kink_free's
-# allowance), so that the kernel at the TF's own values takes the twin's segments.
+# tau_stop is moved by 1e-4 of itself (_kink_free's allowance for the float32 kernel's deviation of the
+# accumulated depth; measured at most 4.4e-6 of tau_stop against this walk, 24000 rays of depth below 8 through
+# test_review159's grid, the hard TF and PTS, f = 0.5, 1, 3), so that the kernel at the TF's own values takes the
+# twin's segments (the failing ray's depth lay 4.6e-6 of tau_stop from it: either side).
 def _preintegrated_taken(scene, o, d, alpha, tau_stop):
     """``(taken, T)``: the number of segments each ray composites in the twin (march_ref's pre-integrated loop:
     uniform steps, maxt infinite) with the TF's opacities ``alpha`` and early termination at depth ``tau_stop``,
