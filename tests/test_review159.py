@@ -26,7 +26,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from tests.test_gradients import PTS, _fd, _rays, _reverse, _scene, _twin_loss
+from tests.test_gradients import PTS, _clear_preintegrated_rays, _fd, _reverse, _scene, _twin_loss
 
 TOL = 2e-4
 # opacity 1 at the second point and 0 at the third: the hard cases
@@ -77,7 +77,8 @@ def test_reverse_tf_gradients_match_central_differences_of_the_twin(rng, integra
     as render_backward runs it). Before: OptionError. Now: within 2e-4 of max|fd| of the float64 twin's central
     differences (measured 4e-8 to 3e-7)."""
     data = _ends_exact(np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32))
-    o, d = _rays(rng, 48)
+    # (rays whose segments stay the same over the stencils: early termination's jump, review190)
+    o, d = _clear_preintegrated_rays(rng, _scene(rng, integrator, data=data)[0], h=1e-4)
     dL = rng.uniform(0, 1, (48, 3))
     for kind in ("tf_points_color", "tf_points_alpha"):
         scene, _ = _scene(rng, integrator, data=data)
@@ -106,9 +107,12 @@ def test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng):
     0.223 for rays that cross the voxel at exactly that value.)"""
     data = _ends_exact(np.random.default_rng(3).uniform(0, 1, (4, 5, 6)).astype(np.float32))
     integrator = {"tf": "linear", "tf_points": HARD, "order": "preintegrated"}
-    o, d = _rays(rng, 48)
-    dL = rng.uniform(0, 1, (48, 3))
     scene, _ = _scene(rng, integrator, data=data)
+    # rays whose segments stay the same over the stencils (review190: RCQ_SEED=1452110437 drew one whose depth
+    # lay 3.2e-5 below early termination's, and the central difference of alpha[0] read the loss's jump, 1.0572
+    # for the replay's -0.0685)
+    o, d = _clear_preintegrated_rays(rng, scene, h=1e-4)
+    dL = rng.uniform(0, 1, (48, 3))
     gc = _reverse(scene, "integrator.tf_points_color", o, d, dL)
     fd = _fd(scene, "tf_points_color", o, d, dL, h=1e-4)
     gc = gc.reshape(fd.shape)
@@ -180,7 +184,10 @@ def test_forward_mode_through_mi_render_agrees_with_reverse_mode(rng, integrator
 def test_the_table_adjoint_equals_the_tangents_dotted_and_misses_no_point(rng):
     """tf_adjoint (lanes only where a segment reaches a point's hat) against the full tangent tables of
     tf_tangents, one per point, dotted with the same adjoint over every entry: equal to float32 rounding (1e-5 of
-    the largest), on a 9-point TF, every entry's adjoint random: a lane left out would drop a share."""
+    the largest, every point's colours and opacity), on a 9-point TF, every entry's adjoint random: a lane left out
+    would drop a share (a term is some 1e-2 of the largest). Measured 2e-8 to 2e-7 of the largest; before review190
+    each point was held to 1e-5 of its own value, which a sum that cancels to 0.5 (its terms' magnitudes 584) missed
+    by float32 rounding alone in 3 seeds of 60."""
     from rcq.optics.transfer import LinearTF
     from rcq.volume.preintegrate import tf_adjoint, tf_tangents
 
@@ -191,16 +198,23 @@ def test_the_table_adjoint_equals_the_tangents_dotted_and_misses_no_point(rng):
     gt = rng.normal(size=n * n).astype(np.float32)
     gc, ga = tf_adjoint(tf, 0.0, 1.0, n, length, mi.Float(g), mi.Float(gt))
     G = g.reshape(-1, 4).astype(np.float64)
+    ref_c, ref_a = np.zeros((K, 3)), np.zeros(K)
     for p in range(K):
         dc, da = np.zeros((K, 3), np.float32), np.zeros(K, np.float32)
         dc[p] = 1.0
         dE, _ = tf_tangents(tf, 0.0, 1.0, n, length, mi.Color3f(*dc.T), mi.Float(da))
-        ref = (G[:, :3] * np.array(dE).reshape(-1, 4)[:, :3]).sum(axis=0)
-        assert np.abs(gc[p] - ref).max() <= 1e-5 * max(1.0, np.abs(ref).max())
+        ref_c[p] = (G[:, :3] * np.array(dE).reshape(-1, 4)[:, :3]).sum(axis=0)
         dc[p], da[p] = 0.0, 1.0
         dE, dT = tf_tangents(tf, 0.0, 1.0, n, length, mi.Color3f(*dc.T), mi.Float(da))
-        ref = (G * np.array(dE).reshape(-1, 4)).sum() + (gt * np.array(dT)).sum()
-        assert abs(ga[p] - ref) <= 1e-5 * max(1.0, abs(ref))
+        ref_a[p] = (G * np.array(dE).reshape(-1, 4)).sum() + (gt * np.array(dT)).sum()
+    # of the largest (review190): each point's sum has some hundred terms of either sign, each rounded in float32 to
+    # some 1e-7 of itself, and may cancel to well below them; a point's own value as the scale failed 5 % of seeds
+    # (RCQ_SEED=1671876395: 1.2e-5 off a sum of 0.52 whose terms' magnitudes add to 584, 2e-8 of them)
+    scale = max(1.0, np.abs(ref_c).max(), np.abs(ref_a).max())
+    print(f"max|gc - ref| {np.abs(gc - ref_c).max() / scale:.2e}, max|ga - ref| {np.abs(ga - ref_a).max() / scale:.2e} "
+          f"of the largest {scale:.3g}")
+    assert np.abs(gc - ref_c).max() <= 1e-5 * scale
+    assert np.abs(ga - ref_a).max() <= 1e-5 * scale
 
 
 def test_rcq_fit_takes_order_preintegrated(tmp_path, capsys):
