@@ -45,6 +45,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+import rcq.march.march as march_module
 from rcq import backend
 from rcq.errors import OptionError, SceneError
 from rcq.march.adaptive import F_MAX, block_rates
@@ -2769,7 +2770,12 @@ class VolumeRenderer:
             return None
         allowed = np.ones(tuple(bricks.nb[::-1]), bool)
         skipper = plan.skipper
-        if skipper is not None and skipper.skips:
+        # where the render marked only the samples with an opacity (MARK_OPACITY, review193), each marked brick holds
+        # a sample of nonzero opacity, whose brick no filter by the TF's opacity drops (the skip blocks' nor
+        # opaque_bricks'): the filters are left out (review199: on the MNI scan 8,930 marked bricks, none dropped by
+        # either; opaque_bricks cost 0.1 to 2.3 s a grid and TF)
+        redundant = self.compact_opaque is None and march_module.MARK_OPACITY
+        if skipper is not None and skipper.skips and not redundant:
             kept = getattr(self, "_blocks_kept", None)
             if kept is None or kept[0] is not skipper or kept[1] != (marks.brick, marks.origin):
                 empty = np.array(skipper.flags, dtype=np.float32).reshape(tuple(skipper.nb[::-1])) > 0.0
@@ -2779,7 +2785,8 @@ class VolumeRenderer:
         # the bricks that can have an opacity too (a pass over the data, kept per grid and TF: 0.1 to 0.4 s on the MNI
         # scan; a brick it drops holds only zero shares)
         tf = plan.opts.tf
-        if self.compact_opaque and self._grid is not None and hasattr(tf, "max_alpha_over") and hasattr(tf, "points"):
+        if (self.compact_opaque or self.compact_opaque is None and not redundant) and self._grid is not None \
+                and hasattr(tf, "max_alpha_over") and hasattr(tf, "points"):
             key = (marks.brick, marks.origin, np.asarray(tf.points, np.float64).tobytes())
             kept = getattr(self, "_opaque_kept", None)
             if kept is None or kept[0]() is not self._grid or kept[1] != key:  # (weakly held, as _compact_grid)
@@ -2812,8 +2819,11 @@ class VolumeRenderer:
 
     #: :meth:`_cell_slots` leaves out the bricks that cannot have an opacity (:func:`rcq.march.adjoint.opaque_bricks`):
     #: the compacted array 9,525 instead of 12,921 bricks on the MNI scan, the gradient 0.85 instead of 0.97 of AD's
-    #: (BENCHMARKS.md, "review160"); False: the skip blocks' bricks only
-    compact_opaque = True
+    #: (BENCHMARKS.md, "review160"); False: the skip blocks' bricks only. None (the default): both filters only where
+    #: the render marked every sample's brick (:data:`rcq.march.march.MARK_OPACITY` off); where it marked only the
+    #: samples with an opacity they drop no marked brick and are left out (review199); True: both always (the code
+    #: before)
+    compact_opaque = None
     #: the compacted flush's replay reads its cells' values from the lookup the render of these rays read (the
     #: forward's :class:`~rcq.volume.packed.PackedLookup`, float32 bricks of 8^3: the same bits, fewer cache lines
     #: and pages per sample than the (Z, Y, X) tensor's rows; review176); False: the scene's tensor in place

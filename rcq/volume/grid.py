@@ -27,6 +27,10 @@ from rcq.errors import SceneError
 from rcq.io.volfile import channels_equal
 from rcq.volume.placement import _aligned, grid_to_local
 
+#: :attr:`Grid.to_world` and :attr:`Grid.voxel_size` kept per grid while its ``to_local`` holds the same values
+#: (review199); False: computed at each read (the code before)
+KEEP_PLACEMENT = True
+
 
 class HeldArray:
     """A Dr.Jit array known by its JIT index, and kept: Dr.Jit hands out the indices of freed arrays again
@@ -109,6 +113,8 @@ class Grid:
     #: the medium's box's unit frames (:func:`rcq.march.extent._box_frame`) by what they were made of, kept for this
     #: grid (:func:`rcq.march.extent._cached_frame`)
     _box_frames: dict = field(default_factory=dict, repr=False, compare=False)
+    #: :meth:`_placement_kept`'s ``(key, to_world, voxel_size)``; None: not computed yet
+    _placement: tuple | None = field(default=None, repr=False, compare=False)
 
     def value_range(self) -> tuple[float, float]:
         """The data's (min, max) as floats, computed once (the data of a grid are not changed in place:
@@ -123,15 +129,30 @@ class Grid:
         z, y, x = self.data.shape
         return x, y, z
 
+    def _placement_kept(self) -> tuple:
+        """``(key, to_world, voxel_size)``, computed once while ``to_local`` holds the same values and the data the same
+        shape (review199: a gradient asked for them 12 times, a forward render 4, each an ``np.linalg.inv``; the key is
+        the values themselves, so a ``to_local`` assigned or written in place is seen). Both arrays read-only."""
+        m = np.asarray(self.to_local)
+        key = (m.dtype.str, m.shape, m.tobytes(), self.data.shape)
+        kept = self._placement
+        if kept is None or kept[0] != key or not KEEP_PLACEMENT:
+            to_world = np.linalg.inv(m)
+            size = np.linalg.norm(to_world[:3, :3], axis=0) / np.array(self.resolution, dtype=np.float64)
+            to_world.setflags(write=False)
+            size.setflags(write=False)
+            kept = self._placement = (key, to_world, size)
+        return kept
+
     @property
     def to_world(self) -> np.ndarray:
-        return np.linalg.inv(self.to_local)
+        """The inverse of ``to_local`` (unit cube -> world), read-only."""
+        return self._placement_kept()[1]
 
     @property
     def voxel_size(self) -> np.ndarray:
-        """World-space voxel edge lengths along the grid's x, y, z axes."""
-        cols = self.to_world[:3, :3]
-        return np.linalg.norm(cols, axis=0) / np.array(self.resolution, dtype=np.float64)
+        """World-space voxel edge lengths along the grid's x, y, z axes (read-only)."""
+        return self._placement_kept()[2]
 
     @property
     def albedo_max(self) -> float:
