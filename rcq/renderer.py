@@ -2792,8 +2792,11 @@ class VolumeRenderer:
             if kept is None or kept[0]() is not self._grid or kept[1] != key:  # (weakly held, as _compact_grid)
                 kept = self._opaque_kept = (weakref.ref(self._grid), key, opaque_bricks(bricks, self._grid.data, tf))
             allowed &= kept[2]
-        # the capacity kept from this grid's last compacted gradient (its bricks, skip flags and TF alike)
-        key = (marks.brick, marks.origin, id(skipper), np.asarray(getattr(tf, "points", ()), np.float64).tobytes())
+        # the capacity kept from this grid's last compacted gradient (its bricks, skip flags and TF alike; where the
+        # filters are left out, its bricks alone: the slots then depend on the TF through the marks only, and a TF
+        # edited between gradients keeps the device's slots, replayed again where more bricks were marked; review199)
+        key = (marks.brick, marks.origin) + (() if redundant else (
+            id(skipper), np.asarray(getattr(tf, "points", ()), np.float64).tobytes()))
         kept = getattr(self, "_capacity_kept", None)
         fits = kept is not None and kept[0]() is self._grid and kept[1] == key
         if deferred and self.compact_deferred and fits:

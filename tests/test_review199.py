@@ -236,3 +236,48 @@ def test_keep_placement_off_inverts_at_each_read(monkeypatch):
     for _ in range(3):
         assert g.voxel_length == 0.5
     assert calls["n"] == 3
+
+
+def test_a_tf_edited_between_gradients_keeps_the_device_slots(one_thread, weights, monkeypatch):
+    """The user edits the TF's opacities between data gradients (the original TF, then a small opacity 0.02 at every
+    value below the TF's second point, then the original again): before, each edit's gradient read the render's marks
+    back before its replay was traced (``CellSlots``: the host idle until the render's kernel is done); now the slots
+    are formed on the device (``DeviceSlots``) with the capacity of the grid's last gradient (112: 96 slots and 16),
+    and where the edit marked more bricks than that (the small opacity everywhere) the replay runs again with the marks
+    read back. Each gradient is the code before's (``compact_opaque`` True) bit for bit. Can fail: a capacity too small
+    whose overflow went unseen would drop the shares of the bricks past it (another gradient); the code before reads
+    the marks back at each edit (its slots' kinds differ)."""
+    alphas = {2: [0.02, 0.02, 0.5, 0.9], 4: [0.0, 0.0, 0.5, 0.9]}
+
+    def run(compact_opaque="default"):
+        scene = _scene()
+        if compact_opaque != "default":
+            scene.integrator().renderer.compact_opaque = compact_opaque
+        seen, step = [], {"n": 0}
+        real = Replay.by_cells
+
+        def by_cells(self, *a, **k):
+            seen.append((step["n"], type(k.get("slots")).__name__))
+            return real(self, *a, **k)
+
+        monkeypatch.setattr(Replay, "by_cells", by_cells)
+
+        def edit(s, params):
+            step["n"] = s
+            if s in alphas:
+                params["integrator.tf_points_alpha"] = mi.Float(alphas[s])
+                params.update()
+
+        out = _gradients(scene, weights, 6, before_each=edit)
+        monkeypatch.setattr(Replay, "by_cells", real)
+        return out, seen
+
+    new, seen_new = run()
+    old, seen_old = run(True)
+    # (step 0 through AD; 1 the marks read back; from 2 on the device's slots, step 2's overflow replayed again)
+    assert seen_new == [(1, "CellSlots"), (2, "DeviceSlots"), (2, "CellSlots"), (3, "DeviceSlots"),
+                        (4, "DeviceSlots"), (5, "DeviceSlots")], seen_new
+    assert seen_old == [(1, "CellSlots"), (2, "CellSlots"), (3, "DeviceSlots"), (4, "CellSlots"),
+                        (5, "DeviceSlots")], seen_old
+    for a, b in zip(new, old, strict=True):
+        assert np.abs(b).max() > 1e-4 and np.array_equal(a, b)
