@@ -92,8 +92,9 @@ def main(argv=None) -> int:
              "over_first": statistics.median(x / y for x, y in zip(wall[name], wall[first], strict=True)),
              "cpu_over_first": statistics.median(x / y for x, y in zip(main_cpu[name], main_cpu[first], strict=True))}
         out[name] = r
-        print(f"{name:8s} {r['ms']:7.1f} ms, over forward {r['over_forward']:.2f}x, over {first} {r['over_first']:.3f}; "
-              f"main thread CPU {r['main_cpu_ms']:.1f} ms, over {first} {r['cpu_over_first']:.3f}", flush=True)
+        print(f"{name:8s} {r['ms']:7.1f} ms, over forward {r['over_forward']:.2f}x, "
+              f"over {first} {r['over_first']:.3f}; main thread CPU {r['main_cpu_ms']:.1f} ms, "
+              f"over {first} {r['cpu_over_first']:.3f}", flush=True)
     save_rows(args.json, args, [out])
     return 0
 

@@ -2824,8 +2824,8 @@ class VolumeRenderer:
     #: the compacted array 9,525 instead of 12,921 bricks on the MNI scan, the gradient 0.85 instead of 0.97 of AD's
     #: (BENCHMARKS.md, "review160"); False: the skip blocks' bricks only. None (the default): both filters only where
     #: the render marked every sample's brick (:data:`rcq.march.march.MARK_OPACITY` off); where it marked only the
-    #: samples with an opacity they drop no marked brick and are left out (review199); True: both always (the code
-    #: before)
+    #: samples with an opacity they drop no marked brick and are left out, and the device slots' capacity is kept
+    #: across TF edits (review199); True: both always, the capacity kept per skip flags and TF (the code before)
     compact_opaque = None
     #: the compacted flush's replay reads its cells' values from the lookup the render of these rays read (the
     #: forward's :class:`~rcq.volume.packed.PackedLookup`, float32 bricks of 8^3: the same bits, fewer cache lines
