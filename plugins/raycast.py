@@ -358,6 +358,30 @@ def _warn_sensor_changed(integrator, op, changed: list, what: str) -> None:
     _warn_once(integrator, op, message)
 
 
+#: review200: a reverse-mode gradient whose loss reaches an alpha film's A channel warns that A has derivative 0
+#: (False: silent, the code before)
+WARN_ALPHA_GRADIENT = True
+
+
+def _warn_alpha_gradient(integrator, op, film, grad_in) -> None:
+    """A UserWarning where the image's adjoint ``grad_in`` is nonzero in the A channel of a film with alpha
+    (``pixel_format`` ``rgba``, ``luminance_alpha``, ``xyza``): that channel is Mitsuba's, drawn by volpath's rule
+    (each sample counts with the volume's opacity as probability, 1 under an environment emitter), so its
+    derivative is 0 and a loss on it took no gradient silently (review200). A read-back of that channel, for films
+    with alpha only."""
+    if not WARN_ALPHA_GRADIENT or not mi.has_flag(film.flags(), mi.FilmFlags.Alpha):
+        return
+    shape = tuple(getattr(grad_in, "shape", ()))
+    a = film.base_channels_count() - 1  # (A: the last of the base channels, before the AOVs)
+    if len(shape) != 3 or not 0 <= a < shape[2] or not dr.any(dr.detach(grad_in)[:, :, a].array != 0.0):
+        return
+    _warn_once(integrator, op, "raycast: the loss reaches the film's A channel (its alpha), whose derivative is 0: "
+               "Mitsuba draws it by volpath's rule (each sample counts with the volume's opacity 1 - T as "
+               "probability, 1 under an environment emitter), which has no derivative, so that channel adds "
+               "nothing to the gradient; for the volume's opacity set opacity_aov=true and put the loss on its "
+               "channel (1 - T, differentiable; README, \"Gradients\")")
+
+
 def _numbers(value):
     """A held key part's numbers (float64), for :func:`_input_changes`; None where it holds none."""
     if isinstance(value, HeldArray):
@@ -803,6 +827,7 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                         dr.enable_grad(a)
                     image = self._splat(film, spp, pos, ray, L, weight, aovs)
                     _refuse_other_shape(image, grad_in, calling is not None)
+                    _warn_alpha_gradient(self, calling, film, grad_in)
                     if changed:  # (after the refusal of another film size, which names the change itself)
                         _warn_sensor_changed(self, calling, changed, "backward pass (dr.backward)")
                     if inputs_changed:
