@@ -827,7 +827,6 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                         dr.enable_grad(a)
                     image = self._splat(film, spp, pos, ray, L, weight, aovs)
                     _refuse_other_shape(image, grad_in, calling is not None)
-                    _warn_alpha_gradient(self, calling, film, grad_in)
                     if changed:  # (after the refusal of another film size, which names the change itself)
                         _warn_sensor_changed(self, calling, changed, "backward pass (dr.backward)")
                     if inputs_changed:
@@ -840,6 +839,9 @@ class RaycastIntegrator(mi.SamplingIntegrator):
                 del image, L, aovs
                 self.renderer.backward(scene, ray, sampler, dL, daovs[0] if daovs else None,
                                        drop_rest=self._drop_rest, final=final)
+                # (after the replay is traced and launched: its read-back waits for no kernel the replay needs,
+                # where before the replay it held the replay's tracing back until the render's kernel was done)
+                _warn_alpha_gradient(self, calling, film, grad_in)
 
     #: tests only: a replay without the colour still to come (to show that the tests detect it)
     _drop_rest = False
