@@ -379,7 +379,7 @@ def _warn_alpha_gradient(integrator, op, film, grad_in) -> None:
                "Mitsuba draws it by volpath's rule (each sample counts with the volume's opacity 1 - T as "
                "probability, 1 under an environment emitter), which has no derivative, so that channel adds "
                "nothing to the gradient; for the volume's opacity set opacity_aov=true and put the loss on its "
-               "channel (1 - T, differentiable; README, \"Gradients\")")
+               "channel (1 - T, differentiable; README, \"What raycast reads, and what it refuses\")")
 
 
 def _numbers(value):
