@@ -151,13 +151,20 @@ def test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng):
     {"tf": "linear", "tf_points": PTS, "order": "preintegrated", "error_target": 0.01},
     {"tf": "linear", "tf_points": HARD, "order": "preintegrated"},
 ], ids=["jitter-aov", "error_target", "hard"])
-def test_forward_mode_through_mi_render_agrees_with_reverse_mode(rng, integrator):
+def test_forward_mode_through_mi_render_agrees_with_reverse_mode(rng, integrator, monkeypatch):
     """dr.forward_to through mi.render (the entries' tangent from a forward-mode build, tf_tangents, read through
     the same lookups) against dr.backward through it (the replay and tf_adjoint): <w, J v> = <J^T w, v> for the
-    colours and the opacities, within 1e-5 of sum |g v| (measured 1e-9 to 8e-7); with error_target the tables of
-    every level (LeveledTable). Before: OptionError in both."""
+    colours within 1e-5 of sum |g v| (measured 1e-9 to 8e-7; their share is linear, built without AD), for the
+    opacities within the float32 rounding bound of the entries' tangents (review201:
+    tests.test_review201.tangent_rounding_bound, u = 2^-24 times the entries' |adjoint| times their per-point
+    tangents' magnitudes; 1e-5 of sum |g v| failed the HARD TF at RCQ_SEED=2467277160, 2.05e-5 against 1.43e-5:
+    its depth tangents near the opacity-1 point reach 652); with error_target the tables of every level
+    (LeveledTable). Before: OptionError in both."""
+    from tests.test_review201 import capture_adjoints, tangent_rounding_bound
+
     for kind in ("tf_points_color", "tf_points_alpha"):
         key = f"integrator.{kind}"
+        calls = capture_adjoints(monkeypatch)
         scene, _ = _scene(np.random.default_rng(3), integrator)
         params = mi.traverse(scene)
         dr.enable_grad(params[key])
@@ -176,9 +183,11 @@ def test_forward_mode_through_mi_render_agrees_with_reverse_mode(rng, integrator
         dr.forward_to(img)
         fwd = float(np.sum(np.array(dr.grad(img), dtype=np.float64) * w))
         rev = float(np.sum(g * v))
-        print(f"{kind}: forward {fwd:.8g} reverse {rev:.8g}")
+        tol = 1e-5 * np.sum(np.abs(g * v)) if kind == "tf_points_color" else tangent_rounding_bound(calls, v)
+        print(f"{kind}: forward {fwd:.8g} reverse {rev:.8g} ({abs(fwd - rev) / tol:.3f} of the tolerance {tol:.3g})")
         assert abs(rev) > 1e-3
-        assert abs(fwd - rev) < 1e-5 * np.sum(np.abs(g * v))
+        assert calls  # (the replay carried the entries' adjoint through tf_adjoint: the bound's terms)
+        assert abs(fwd - rev) < tol
 
 
 def test_the_table_adjoint_equals_the_tangents_dotted_and_misses_no_point(rng):
