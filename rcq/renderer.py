@@ -189,18 +189,34 @@ def _radiance_adjoint(ray, dL, colour: bool, L_env, d_opacity):
 _SENSORS = object()
 
 
+class _OpacityKeep(dict):
+    """:meth:`VolumeRenderer.trace`'s ``keep`` where a render keeps the rays' compositing state for the opacity AOV
+    alone (``opacity_aov``, no gradient follows): the tiled march may fill it (review202), its ``acc`` gathered back
+    to the rays' order with the colour. (Every scan's scene has ``opacity_aov=true``: ``rcq render`` and its
+    ``--orbit`` frames did not tile before.)"""
+
+
 def _tile_lanes(width: int, height: int, spp: int, tile: int = 4) -> np.ndarray:
     """The wavefront's lanes in pixel tiles (review194): ``perm[q]``, the lane of Mitsuba's wavefront (pixel
     ``lane // spp`` in row-major order, sample ``lane % spp``) that lane ``q`` of the march takes. The march's
     16-lane packets are then ``tile`` x ``tile`` pixels at one sample index, the tiles in rows, where Mitsuba's
     are 16 pixels of one row: rays of a tile have closer lengths (the throughput view's lane utilisation 0.892
-    -> 0.950). Edge tiles that the film's size cuts are shorter; any permutation gives the same image."""
-    lane = np.arange(width * height * spp, dtype=np.int64)
-    pixel, s = lane // spp, lane % spp
-    x, y = pixel % width, pixel // width
-    tiles_x = -(-width // tile)
-    key = (((y // tile) * tiles_x + x // tile) * spp + s) * (tile * tile) + (y % tile) * tile + x % tile
-    return np.argsort(key, kind="stable")
+    -> 0.950). Edge tiles that the film's size cuts are shorter; any permutation gives the same image.
+
+    Built (review202) as Mitsuba's lanes of the film padded to whole tiles, in the axes' order (tile row, tile,
+    sample, row in the tile, pixel in the row), the padding's lanes left out, in uint32: at 2048 x 1024 (2 M
+    rays, :attr:`VolumeRenderer.tile_lanes_max`) 0.05 s and 21 MiB of peak memory, where the stable argsort of
+    int64 keys before took 0.78 s and 113 MiB (a render's first at each film size and spp)."""
+    tiles_x, tiles_y = -(-width // tile), -(-height // tile)
+    x = np.arange(tiles_x * tile, dtype=np.uint32)
+    y = np.arange(tiles_y * tile, dtype=np.uint32)
+    s = np.arange(spp, dtype=np.uint32)
+    lane = (y[:, None, None] * np.uint32(width) + x[None, :, None]) * np.uint32(spp) + s[None, None, :]
+    inside = (y[:, None, None] < height) & (x[None, :, None] < width) & np.ones((1, 1, spp), dtype=bool)
+    order = (0, 2, 4, 1, 3)  # (tile row, tile, sample, row in the tile, pixel in the row)
+    lane = lane.reshape(tiles_y, tile, tiles_x, tile, spp).transpose(order)
+    inside = inside.reshape(tiles_y, tile, tiles_x, tile, spp).transpose(order)
+    return lane[inside]
 
 
 #: the keys of a medium's albedo that physical mode differentiates: a gridvolume's data (review126), a constant's
@@ -2252,9 +2268,9 @@ class VolumeRenderer:
             def lift(mask):
                 return first_segment_maxt(scene, ray, mask)
         tiles = (self._lane_order(scene, ray, plan) if lift is None and intervals is None and replay is None
-                 and keep is None else None)
+                 and (keep is None or type(keep) is _OpacityKeep) else None)
         if tiles is not None:
-            C, T, steps = self._march_tiled(tiles, plan, ray, active, bg, jitter, outside)
+            C, T, steps = self._march_tiled(tiles, plan, ray, active, bg, jitter, outside, keep)
             return C, T, L_env, steps
         C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
                             intervals=intervals, replay=replay, keep=keep, outside=outside, lift=lift)
@@ -2284,17 +2300,19 @@ class VolumeRenderer:
         if held is None or held[0] != key:
             perm = _tile_lanes(*key)
             inverse = np.empty_like(perm)
-            inverse[perm] = np.arange(n)
-            held = (key, mi.UInt32(perm.astype(np.uint32)), mi.UInt32(inverse.astype(np.uint32)))
+            inverse[perm] = np.arange(n, dtype=np.uint32)
+            held = (key, mi.UInt32(perm), mi.UInt32(inverse))
             self._lane_tiles = held
         return held[1], held[2]
 
     @staticmethod
-    def _march_tiled(tiles, plan: MarchPlan, ray, active, bg, jitter, outside: bool):
+    def _march_tiled(tiles, plan: MarchPlan, ray, active, bg, jitter, outside: bool, keep=None):
         """:func:`rcq.march.march.march` of the box test with the rays' lanes in ``tiles`` (``(perm, inverse)``,
         :meth:`_lane_order`): the rays and their per-ray inputs evaluated in one kernel, gathered by ``perm``,
         marched in a kernel of their own, the results gathered back by ``inverse`` (read by the splat's kernel).
-        Each ray's march reads no other lane, so each pixel gets the bits it gets in Mitsuba's order."""
+        Each ray's march reads no other lane, so each pixel gets the bits it gets in Mitsuba's order. ``keep`` (an
+        :class:`_OpacityKeep`, review202): receives the compositing state and the compositor as the march's
+        ``keep``, the state's arrays evaluated with the results and gathered back as they are."""
         perm, inverse = tiles
         per_ray = [v for v in (ray.o, ray.d, ray.maxt, active, bg, jitter) if v is not None and dr.width(v) > 1]
         dr.eval(*per_ray)  # one kernel (gathered one by one, each would be a kernel of the camera's own)
@@ -2303,8 +2321,12 @@ class VolumeRenderer:
             return v if v is None or dr.width(v) == 1 else dr.gather(type(v), v, index)
 
         out = march(plan, take(ray.o, perm), take(ray.d, perm), take(ray.maxt, perm), take(active, perm),
-                    background=take(bg, perm), jitter=take(jitter, perm), outside=outside)
-        dr.eval(*[v for v in out if v is not None])
+                    background=take(bg, perm), jitter=take(jitter, perm), keep=keep, outside=outside)
+        state = {} if keep is None else {f.name: getattr(keep["acc"], f.name) for f in dataclasses.fields(keep["acc"])
+                                         if getattr(keep["acc"], f.name) is not None}
+        dr.eval(*[v for v in out if v is not None], *state.values())  # (one march kernel)
+        if keep is not None:
+            keep["acc"] = dataclasses.replace(keep["acc"], **{k: take(v, inverse) for k, v in state.items()})
         return tuple(take(v, inverse) for v in out)
 
     #: the pieces of the rays inside a medium's shape that is not its grid's box (:meth:`trace`), in a render
@@ -3013,7 +3035,8 @@ class VolumeRenderer:
         shape that is not the grid's box the ray's pieces inside it, ``intervals``: :attr:`keep_intervals`), as
         :meth:`backward`'s ``final`` takes it, evaluated with the image (in the same kernel); ``state`` False:
         the pieces alone (:meth:`keeps_pieces`, where :meth:`keeps_final` says no)."""
-        keep = {} if (self.options.opacity_aov or final is not None) else None
+        keep = ({} if final is not None else _OpacityKeep()) if (self.options.opacity_aov or final is not None) \
+            else None
         if final is not None and state and plan is None:
             with dr.resume_grad():  # (mi.render suspends gradients while integrators run)
                 tf_asked = any(dr.grad_enabled(self.gradient_arrays[k]) for k in TF_ARRAYS
