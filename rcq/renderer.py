@@ -191,8 +191,8 @@ _SENSORS = object()
 
 class _OpacityKeep(dict):
     """:meth:`VolumeRenderer.trace`'s ``keep`` where a render keeps the rays' compositing state for the opacity AOV
-    alone (``opacity_aov``, no gradient follows): the tiled march may fill it (review202), its ``acc`` gathered back
-    to the rays' order with the colour. (Every scan's scene has ``opacity_aov=true``: ``rcq render`` and its
+    alone (``opacity_aov``, no gradient follows): the tiled march may fill it (review202) with the rays' ``opacity``
+    alone (no ``acc``, no ``compositor``), gathered back to the rays' order with the colour. (Every scan's scene has ``opacity_aov=true``: ``rcq render`` and its
     ``--orbit`` frames did not tile before.)"""
 
 
@@ -2311,8 +2311,9 @@ class VolumeRenderer:
         :meth:`_lane_order`): the rays and their per-ray inputs evaluated in one kernel, gathered by ``perm``,
         marched in a kernel of their own, the results gathered back by ``inverse`` (read by the splat's kernel).
         Each ray's march reads no other lane, so each pixel gets the bits it gets in Mitsuba's order. ``keep`` (an
-        :class:`_OpacityKeep`, review202): receives the compositing state and the compositor as the march's
-        ``keep``, the state's arrays evaluated with the results and gathered back as they are."""
+        :class:`_OpacityKeep`, review202): receives the rays' ``opacity`` (the compositor's, of the final state),
+        evaluated with the results and gathered back (4 bytes a ray; the whole state gathered back, 7 floats, made
+        the throughput frame with the AOV 1.026-1.087 of its time in rows)."""
         perm, inverse = tiles
         per_ray = [v for v in (ray.o, ray.d, ray.maxt, active, bg, jitter) if v is not None and dr.width(v) > 1]
         dr.eval(*per_ray)  # one kernel (gathered one by one, each would be a kernel of the camera's own)
@@ -2322,11 +2323,10 @@ class VolumeRenderer:
 
         out = march(plan, take(ray.o, perm), take(ray.d, perm), take(ray.maxt, perm), take(active, perm),
                     background=take(bg, perm), jitter=take(jitter, perm), keep=keep, outside=outside)
-        state = {} if keep is None else {f.name: getattr(keep["acc"], f.name) for f in dataclasses.fields(keep["acc"])
-                                         if getattr(keep["acc"], f.name) is not None}
-        dr.eval(*[v for v in out if v is not None], *state.values())  # (one march kernel)
+        opacity = None if keep is None else keep.pop("compositor").opacity(keep.pop("acc"))
+        dr.eval(*[v for v in out if v is not None], *([] if opacity is None else [opacity]))  # (one march kernel)
         if keep is not None:
-            keep["acc"] = dataclasses.replace(keep["acc"], **{k: take(v, inverse) for k, v in state.items()})
+            keep["opacity"] = take(opacity, inverse)
         return tuple(take(v, inverse) for v in out)
 
     #: the pieces of the rays inside a medium's shape that is not its grid's box (:meth:`trace`), in a render
@@ -3079,7 +3079,7 @@ class VolumeRenderer:
                 raise OptionError("opacity_aov needs compositing='front_to_back' (back to front keeps no A)")
             # from the compositing state (the compensated optical depth, or the fixed-point buffer's A): the
             # float32 1 - T kept few digits of a thin A (8e-7 was 3 % off)
-            aovs = [keep["compositor"].opacity(keep["acc"])]
+            aovs = [keep["opacity"] if "opacity" in keep else keep["compositor"].opacity(keep["acc"])]
         if alpha:
             return L, aovs, self.alpha_mask(scene, T, active, sampler, self.sensor, self.options.hide_emitters)
         return L, aovs
