@@ -189,13 +189,6 @@ def _radiance_adjoint(ray, dL, colour: bool, L_env, d_opacity):
 _SENSORS = object()
 
 
-class _OpacityKeep(dict):
-    """:meth:`VolumeRenderer.trace`'s ``keep`` where a render keeps the rays' compositing state for the opacity AOV
-    alone (``opacity_aov``, no gradient follows): the tiled march may fill it (review202) with the rays' ``opacity``
-    alone (no ``acc``, no ``compositor``), gathered back to the rays' order with the colour. (Every scan's scene has ``opacity_aov=true``: ``rcq render`` and its
-    ``--orbit`` frames did not tile before.)"""
-
-
 def _tile_lanes(width: int, height: int, spp: int, tile: int = 4) -> np.ndarray:
     """The wavefront's lanes in pixel tiles (review194): ``perm[q]``, the lane of Mitsuba's wavefront (pixel
     ``lane // spp`` in row-major order, sample ``lane % spp``) that lane ``q`` of the march takes. The march's
@@ -205,8 +198,8 @@ def _tile_lanes(width: int, height: int, spp: int, tile: int = 4) -> np.ndarray:
 
     Built (review202) as Mitsuba's lanes of the film padded to whole tiles, in the axes' order (tile row, tile,
     sample, row in the tile, pixel in the row), the padding's lanes left out, in uint32: at 2048 x 1024 (2 M
-    rays, :attr:`VolumeRenderer.tile_lanes_max`) 0.05 s and 21 MiB of peak memory, where the stable argsort of
-    int64 keys before took 0.78 s and 113 MiB (a render's first at each film size and spp)."""
+    rays, :attr:`VolumeRenderer.tile_lanes_max`) 0.03 s and 18 MiB of numpy's memory at its peak, where the stable
+    argsort of int64 keys before took 0.50-0.56 s (cold) and 112 MiB (a render's first at each film size and spp)."""
     tiles_x, tiles_y = -(-width // tile), -(-height // tile)
     x = np.arange(tiles_x * tile, dtype=np.uint32)
     y = np.arange(tiles_y * tile, dtype=np.uint32)
@@ -2268,9 +2261,9 @@ class VolumeRenderer:
             def lift(mask):
                 return first_segment_maxt(scene, ray, mask)
         tiles = (self._lane_order(scene, ray, plan) if lift is None and intervals is None and replay is None
-                 and (keep is None or type(keep) is _OpacityKeep) else None)
+                 and keep is None else None)
         if tiles is not None:
-            C, T, steps = self._march_tiled(tiles, plan, ray, active, bg, jitter, outside, keep)
+            C, T, steps = self._march_tiled(tiles, plan, ray, active, bg, jitter, outside)
             return C, T, L_env, steps
         C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
                             intervals=intervals, replay=replay, keep=keep, outside=outside, lift=lift)
@@ -2282,7 +2275,8 @@ class VolumeRenderer:
         than LLVM, fewer than :attr:`tile_lanes_min` rays or more than :attr:`tile_lanes_max`, a symbolic scope (a
         loop or call that cannot evaluate), a plan with inputs of its own per ray or a loop of kernels (single
         scattering, a gradient's marks, an evaluated loop), or rays that are not one film's pixels times its samples
-        (a radiancemeter's, a pass of ``samples_per_pass``)."""
+        (a radiancemeter's, a film's with ``sample_border``; a pass of ``samples_per_pass`` is its crop's pixels
+        times the pass's samples, and tiles: review202)."""
         n = dr.width(ray.o)
         if (not self.tile_lanes or not self.tile_lanes_min <= n <= self.tile_lanes_max
                 or dr.backend_v(mi.Float) != dr.JitBackend.LLVM
@@ -2306,14 +2300,11 @@ class VolumeRenderer:
         return held[1], held[2]
 
     @staticmethod
-    def _march_tiled(tiles, plan: MarchPlan, ray, active, bg, jitter, outside: bool, keep=None):
+    def _march_tiled(tiles, plan: MarchPlan, ray, active, bg, jitter, outside: bool):
         """:func:`rcq.march.march.march` of the box test with the rays' lanes in ``tiles`` (``(perm, inverse)``,
         :meth:`_lane_order`): the rays and their per-ray inputs evaluated in one kernel, gathered by ``perm``,
         marched in a kernel of their own, the results gathered back by ``inverse`` (read by the splat's kernel).
-        Each ray's march reads no other lane, so each pixel gets the bits it gets in Mitsuba's order. ``keep`` (an
-        :class:`_OpacityKeep`, review202): receives the rays' ``opacity`` (the compositor's, of the final state),
-        evaluated with the results and gathered back (4 bytes a ray; the whole state gathered back, 7 floats, made
-        the throughput frame with the AOV 1.026-1.087 of its time in rows)."""
+        Each ray's march reads no other lane, so each pixel gets the bits it gets in Mitsuba's order."""
         perm, inverse = tiles
         per_ray = [v for v in (ray.o, ray.d, ray.maxt, active, bg, jitter) if v is not None and dr.width(v) > 1]
         dr.eval(*per_ray)  # one kernel (gathered one by one, each would be a kernel of the camera's own)
@@ -2322,11 +2313,8 @@ class VolumeRenderer:
             return v if v is None or dr.width(v) == 1 else dr.gather(type(v), v, index)
 
         out = march(plan, take(ray.o, perm), take(ray.d, perm), take(ray.maxt, perm), take(active, perm),
-                    background=take(bg, perm), jitter=take(jitter, perm), keep=keep, outside=outside)
-        opacity = None if keep is None else keep.pop("compositor").opacity(keep.pop("acc"))
-        dr.eval(*[v for v in out if v is not None], *([] if opacity is None else [opacity]))  # (one march kernel)
-        if keep is not None:
-            keep["opacity"] = take(opacity, inverse)
+                    background=take(bg, perm), jitter=take(jitter, perm), outside=outside)
+        dr.eval(*[v for v in out if v is not None])
         return tuple(take(v, inverse) for v in out)
 
     #: the pieces of the rays inside a medium's shape that is not its grid's box (:meth:`trace`), in a render
@@ -3035,8 +3023,7 @@ class VolumeRenderer:
         shape that is not the grid's box the ray's pieces inside it, ``intervals``: :attr:`keep_intervals`), as
         :meth:`backward`'s ``final`` takes it, evaluated with the image (in the same kernel); ``state`` False:
         the pieces alone (:meth:`keeps_pieces`, where :meth:`keeps_final` says no)."""
-        keep = ({} if final is not None else _OpacityKeep()) if (self.options.opacity_aov or final is not None) \
-            else None
+        keep = {} if (self.options.opacity_aov or final is not None) else None
         if final is not None and state and plan is None:
             with dr.resume_grad():  # (mi.render suspends gradients while integrators run)
                 tf_asked = any(dr.grad_enabled(self.gradient_arrays[k]) for k in TF_ARRAYS
@@ -3079,7 +3066,7 @@ class VolumeRenderer:
                 raise OptionError("opacity_aov needs compositing='front_to_back' (back to front keeps no A)")
             # from the compositing state (the compensated optical depth, or the fixed-point buffer's A): the
             # float32 1 - T kept few digits of a thin A (8e-7 was 3 % off)
-            aovs = [keep["opacity"] if "opacity" in keep else keep["compositor"].opacity(keep["acc"])]
+            aovs = [keep["compositor"].opacity(keep["acc"])]
         if alpha:
             return L, aovs, self.alpha_mask(scene, T, active, sampler, self.sensor, self.options.hide_emitters)
         return L, aovs

@@ -120,7 +120,7 @@ def test_tiled_march_changes_no_pixel_and_no_sample(rng, monkeypatch, options, k
     np.testing.assert_array_equal(tiled_steps, rows_steps)
 
 
-@pytest.mark.parametrize("case", ["scattering", "few_rays", "many_rays"])
+@pytest.mark.parametrize("case", ["scattering", "opacity_aov", "few_rays", "many_rays"])
 def test_rays_stay_in_mitsubas_order_where_tiles_do_not_apply(rng, monkeypatch, case):
     """Single scattering (its plan has a source: shadow marches from each sample, the environment's draws per
     ray), an opacity AOV (the march keeps its compositing state), a render below ``tile_lanes_min`` rays (260 of

@@ -4,6 +4,8 @@ as a user would, each image against tiles off bit for bit: odd and cut films, cr
 the thresholds. All gave the same bits; the permutation's build (:func:`rcq.renderer._tile_lanes`, a render's first
 at each film size and spp) was the one thing to fix: at 2 M rays (``tile_lanes_max``) a stable argsort of int64
 keys, 0.50-0.56 s cold and 112 MiB of numpy memory, now the padded film's lanes in tile order, 0.03 s and 18 MiB.
+Found, not changed: a scan's scene (``rcq render``, ``--orbit``) has ``opacity_aov=true`` and never tiles; tiling it
+measured slower (test_orbit_frames).
 """
 
 from __future__ import annotations
@@ -201,9 +203,11 @@ def test_tile_threshold(rng, monkeypatch, one_thread, res, spp, tiled):
 
 def test_orbit_frames(rng, monkeypatch, tmp_path, one_thread):
     """A user renders a turntable (``rcq render scan -o turn.gif --orbit 3``, here :func:`rcq.scan.render_orbit`
-    of a 16^3 scan, its frames tiled from 1 ray): before review202 no frame tiled (0 calls: the scan's scene has
-    ``opacity_aov=true``, whose kept compositing state the tiles refused); now each of the 3 frames is one tiled
-    march, the 8-bit frames those of tiles off."""
+    of a 16^3 scan, tiles allowed from 1 ray): no frame tiles (the scan's scene has ``opacity_aov=true``, whose
+    kept compositing state the tiles leave in Mitsuba's order) and the 8-bit frames are those of tiles off. Tiling
+    it was tried (review202: the opacity gathered back with the colour) and measured slower, the throughput frame
+    with the AOV 1.015-1.087 of its time in rows in five paired runs (BENCHMARKS.md, "review202"), so it stays
+    so; the same before review202."""
     from rcq.io.readers import Scan
     from rcq.renderer import VolumeRenderer
     from rcq.scan import render as R
@@ -224,23 +228,7 @@ def test_orbit_frames(rng, monkeypatch, tmp_path, one_thread):
     for on in (True, False):
         monkeypatch.setattr(VolumeRenderer, "tile_lanes", on)
         frames[on] = R.render_orbit(prep, str(tmp_path / f"turn{on}.gif"), 3, keep_frames=True)["images"]
-        if on:
-            assert len(calls) == 3, calls
-    assert len(calls) == 3 and all(f.std() > 0 for f in frames[False])
+    assert calls == [] and len(frames[False]) == 3 and all(f.std() > 0 for f in frames[False])
     for a, b in zip(frames[True], frames[False], strict=True):
         np.testing.assert_array_equal(a, b)
 
-
-@pytest.mark.parametrize("options", [{}, {"accumulation_bits": 12}, {"tf": "none"}, {"shading": "phong"},
-                                     {"termination": 0.05, "jitter": True}])
-def test_opacity_aov_renders_tile(rng, monkeypatch, one_thread, options):
-    """A user renders with ``opacity_aov=true`` (what every scan's scene has: ``rcq render scan.nii`` and its
-    ``--orbit`` frames), float or fixed-point, absorption only, Phong, early termination with jitter, 19 x 13 at
-    2 spp: before review202 no tiled march ran (the opacity's compositing state was a ``keep`` the tiles refused:
-    0 calls); now one, and the colour and the opacity channel are those of tiles off bit for bit."""
-    scene = _scene(rng, _sensor((19, 13), spp=2), {"opacity_aov": True, **options})
-    tiled, calls, rows = _both(scene, monkeypatch, seed=4)
-    assert calls == [19 * 13 * 2]
-    assert tiled.shape == rows.shape and rows.shape[-1] >= 4
-    assert rows[..., -1].max() > 0.1 and rows[..., -1].min() < rows[..., -1].max()
-    np.testing.assert_array_equal(tiled, rows)
