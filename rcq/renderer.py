@@ -194,13 +194,22 @@ def _tile_lanes(width: int, height: int, spp: int, tile: int = 4) -> np.ndarray:
     ``lane // spp`` in row-major order, sample ``lane % spp``) that lane ``q`` of the march takes. The march's
     16-lane packets are then ``tile`` x ``tile`` pixels at one sample index, the tiles in rows, where Mitsuba's
     are 16 pixels of one row: rays of a tile have closer lengths (the throughput view's lane utilisation 0.892
-    -> 0.950). Edge tiles that the film's size cuts are shorter; any permutation gives the same image."""
-    lane = np.arange(width * height * spp, dtype=np.int64)
-    pixel, s = lane // spp, lane % spp
-    x, y = pixel % width, pixel // width
-    tiles_x = -(-width // tile)
-    key = (((y // tile) * tiles_x + x // tile) * spp + s) * (tile * tile) + (y % tile) * tile + x % tile
-    return np.argsort(key, kind="stable")
+    -> 0.950). Edge tiles that the film's size cuts are shorter; any permutation gives the same image.
+
+    Built (review202) as Mitsuba's lanes of the film padded to whole tiles, in the axes' order (tile row, tile,
+    sample, row in the tile, pixel in the row), the padding's lanes left out, in uint32: at 2048 x 1024 (2 M
+    rays, :attr:`VolumeRenderer.tile_lanes_max`) 0.03 s and 18 MiB of numpy's memory at its peak, where the stable
+    argsort of int64 keys before took 0.50-0.56 s (cold) and 112 MiB (a render's first at each film size and spp)."""
+    tiles_x, tiles_y = -(-width // tile), -(-height // tile)
+    x = np.arange(tiles_x * tile, dtype=np.uint32)
+    y = np.arange(tiles_y * tile, dtype=np.uint32)
+    s = np.arange(spp, dtype=np.uint32)
+    lane = (y[:, None, None] * np.uint32(width) + x[None, :, None]) * np.uint32(spp) + s[None, None, :]
+    inside = (y[:, None, None] < height) & (x[None, :, None] < width) & np.ones((1, 1, spp), dtype=bool)
+    order = (0, 2, 4, 1, 3)  # (tile row, tile, sample, row in the tile, pixel in the row)
+    lane = lane.reshape(tiles_y, tile, tiles_x, tile, spp).transpose(order)
+    inside = inside.reshape(tiles_y, tile, tiles_x, tile, spp).transpose(order)
+    return lane[inside]
 
 
 #: the keys of a medium's albedo that physical mode differentiates: a gridvolume's data (review126), a constant's
@@ -2266,7 +2275,8 @@ class VolumeRenderer:
         than LLVM, fewer than :attr:`tile_lanes_min` rays or more than :attr:`tile_lanes_max`, a symbolic scope (a
         loop or call that cannot evaluate), a plan with inputs of its own per ray or a loop of kernels (single
         scattering, a gradient's marks, an evaluated loop), or rays that are not one film's pixels times its samples
-        (a radiancemeter's, a pass of ``samples_per_pass``)."""
+        (a radiancemeter's, a film's with ``sample_border``; a pass of ``samples_per_pass`` is its crop's pixels
+        times the pass's samples, and tiles: review202)."""
         n = dr.width(ray.o)
         if (not self.tile_lanes or not self.tile_lanes_min <= n <= self.tile_lanes_max
                 or dr.backend_v(mi.Float) != dr.JitBackend.LLVM
@@ -2284,8 +2294,8 @@ class VolumeRenderer:
         if held is None or held[0] != key:
             perm = _tile_lanes(*key)
             inverse = np.empty_like(perm)
-            inverse[perm] = np.arange(n)
-            held = (key, mi.UInt32(perm.astype(np.uint32)), mi.UInt32(inverse.astype(np.uint32)))
+            inverse[perm] = np.arange(n, dtype=np.uint32)
+            held = (key, mi.UInt32(perm), mi.UInt32(inverse))
             self._lane_tiles = held
         return held[1], held[2]
 
