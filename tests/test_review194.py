@@ -105,12 +105,14 @@ def _render(scene, monkeypatch, tiles: bool):
     ({"order": "pre"}, {}),
     ({"order": "preintegrated"}, {}),
 ])
-def test_tiled_march_changes_no_pixel_and_no_sample(rng, monkeypatch, options, kw):
+def test_tiled_march_changes_no_pixel_and_no_sample(rng, monkeypatch, one_thread, options, kw):
     """A user renders (perspective view, 20 x 13 pixels: tiles cut at the film's edge; 3 samples a pixel through a
     gaussian filter; jitter, which draws from the sampler before the march; fixed point; pre-classified,
     pre-integrated, Phong, physical absorption); the rays marched in tiles give the image and every ray's sample
     count of Mitsuba's order bit for bit. Before review194 the march took Mitsuba's order only (no tiled march ran:
-    0 calls); now one tiled march runs per render."""
+    0 calls); now one tiled march runs per render. On one thread (``one_thread``): on two, the gaussian filter's
+    splats of 3 samples a pixel differ by an ulp between two renders of either order (review202: 71 to 134 values
+    in some seeds), which a bit-for-bit comparison must not see."""
     scene = _scene(rng, options, **kw)
     tiled, tiled_steps, n = _render(scene, monkeypatch, True)
     rows, rows_steps, n_rows = _render(scene, monkeypatch, False)
