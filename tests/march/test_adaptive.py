@@ -87,7 +87,21 @@ def test_step_sequence_matches_the_float64_twin(rng, mode):
     assert h / 64 <= dt[active].min() and dt[active].max() <= 2 * h
     n_ref = np.where(active, np.ceil((t1 - t0) / dt), 0)
     assert np.mean(np.abs(steps - n_ref) > 1) < 0.002  # float32 against float64 at a ceil
-    assert np.all(np.abs(steps - n_ref) <= 1e-3 * n_ref + 1)
+    # A ray whose walk meets a tie (a probe a nudge past one block plane lands on another: CI seed 946472970,
+    # the probe 6e-7 block units before a y plane, so float32 took a sliver block of 2 x 9.56 of bound the
+    # float64 walk did not, 1292 samples against 1237) takes either block, as the twin does for directions
+    # either side of its own. So each ray's count must lie within the range of the twin's counts over its
+    # direction and 4 turned by 2e-6 of it (a probe moves ~6e-6 block units, float32's rounding there ~3e-7;
+    # the lengths change by 2e-6, far under the bound's 1e-3 n + 1).
+    lo, hi = n_ref.copy(), n_ref.copy()
+    for u in rng.normal(size=(2, 3)):
+        for sign in (1.0, -1.0):
+            bp = b + sign * 2e-6 * np.linalg.norm(b, axis=1, keepdims=True) * u / np.linalg.norm(u)
+            dtp = adaptive_step_ref(grid, opts, a, bp, np.where(active, t0, 0), np.where(active, t1, 0), active)
+            n_p = np.where(active, np.ceil((t1 - t0) / dtp), 0)
+            lo, hi = np.minimum(lo, n_p), np.maximum(hi, n_p)
+    assert np.mean(hi - lo > 1e-3 * n_ref + 1) < 0.002  # ties are rare: the turn is not what lets rays pass
+    assert np.all((steps >= lo - 1e-3 * lo - 1) & (steps <= hi + 1e-3 * hi + 1))
     C_ref, T_ref = march_ref(grid, opts, o, d)
     tol = 2e-4 if mode != "window" else 1e-3
     assert np.quantile(np.abs(T - T_ref), 0.99) < tol
