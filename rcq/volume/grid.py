@@ -25,7 +25,7 @@ import numpy as np
 from rcq.backend import device_array
 from rcq.errors import SceneError
 from rcq.io.volfile import channels_equal
-from rcq.volume.placement import _aligned, grid_to_local
+from rcq.volume.placement import _aligned, _ramp_probe, grid_to_local, spectral_upsampled
 
 #: :attr:`Grid.to_world` and :attr:`Grid.voxel_size` kept per grid while its ``to_local`` holds the same values
 #: (review199); False: computed at each read (the code before)
@@ -1527,8 +1527,44 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> bo
             "the filters trilinear, nearest with the wrap modes clamp, repeat, mirror (max differences "
             f"{', '.join(f'{f}/{w} {e:.3g}' for (f, w), e in errs.items())}); please report this scene"
         )
+    if len(found) > 1 and RESOLVE_BY_TANGENT:
+        found = _resolve_by_tangent(grid, medium, points, found)
     grid.filter, grid.wrap = found[0]  # constant data matches all: trilinear and clamp, the defaults
     return len(found) == 1
+
+
+# True: where the data cannot tell the filter and wrap mode apart (constant data, as Mitsuba's volume
+# optimisation tutorial starts from; a grid symmetric along each axis, for which repeat and mirror read the
+# same voxels), they are told apart by Mitsuba's lookup of a random field instead (review209). False: the first
+# pair that matched, trilinear and clamp before repeat and mirror: the image was right, but a gradient with
+# respect to the data was that pair's (a constant grid under filter_type="nearest" 0.50 of 3.42 off in a voxel,
+# under wrap_mode="repeat" 0.58 of 2.92; a symmetric blob under "mirror" 0.46 of the derivative along a direction).
+RESOLVE_BY_TANGENT = True
+
+
+def _resolve_by_tangent(grid: Grid, medium, points: np.ndarray, found: list) -> list:
+    """The pairs of ``found`` (filter, wrap) whose twin matches Mitsuba's lookup of a random field.
+
+    The lookup is linear in the data, so its forward derivative along a tangent ``t`` on the data is the
+    lookup of ``t``: a field of random values in [0.5, 1.5] reads differently under every filter and wrap
+    mode at the probe points (beyond the box and inside it), where the grid's own data read alike. The
+    data and their gradient state are left as they were (:func:`rcq.volume.placement._ramp_probe`). A
+    spectral variant's upsampled grid, or a medium whose data Python cannot reach, keeps ``found``."""
+    params = mi.traverse(medium)
+    key = "sigma_t.data"
+    if key not in params or spectral_upsampled(tuple(params[key].shape)):
+        return found
+    vol = params.properties[key][2]
+    shape = tuple(int(s) for s in params[key].shape)
+    field = np.random.default_rng(11).uniform(0.5, 1.5, size=shape[:3]).astype(np.float32)
+    tangent = mi.TensorXf(np.ascontiguousarray(np.repeat(field[..., None], shape[3], axis=3)))
+    world = (grid.to_world @ np.c_[points, np.ones(len(points))].T).T[:, :3]
+    with dr.resume_grad(), dr.isolate_grad(), _ramp_probe(params, key, vol) as probe:
+        _, theirs = probe._forward(world, tangent)
+    tol = _check_tolerance(field, 1.0, mi.variant(), (0.5, 1.5))
+    kept = [(f, w) for f, w in found
+            if float(np.abs(lookup_ref(field, points, w, f) - theirs).max(initial=0.0)) <= tol]
+    return kept or found
 
 
 def _wrap_ref(i: np.ndarray, n: int, wrap: str) -> np.ndarray:
