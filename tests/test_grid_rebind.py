@@ -101,9 +101,12 @@ def test_a_new_box_is_read_afresh(placements, monkeypatch):
     assert len(placements) == 2
 
 
-def test_a_first_check_that_could_not_tell_the_filter_is_redone(placements):
+def test_a_first_check_that_could_not_tell_the_filter_is_redone(placements, monkeypatch):
     """Constant data match every filter and wrap mode: the next data get the full check (here nearest
-    filtering, which the constant start could not reveal)."""
+    filtering, which the constant start could not reveal). Since review209 the first check tells them apart by
+    Mitsuba's lookup of a random field (``RESOLVE_BY_TANGENT``, tested in tests/test_review209.py): the redo is
+    the path where that cannot run (a spectral variant's upsampled grid), taken here with the switch off."""
+    monkeypatch.setattr(grid_mod, "RESOLVE_BY_TANGENT", False)
     d = grid_scene(np.full((5, 6, 7), 0.5, np.float32), integrator={"type": "raycast"}, res=(16, 16))
     d["cube"]["interior"]["sigma_t"]["filter_type"] = "nearest"
     scene = mi.load_dict(d)
@@ -115,3 +118,19 @@ def test_a_first_check_that_could_not_tell_the_filter_is_redone(placements):
     g = R.grid(scene)
     assert len(placements) == 2 and g.filter == "nearest" and g.checked_alone
     dr.eval()
+
+
+def test_a_constant_start_tells_the_filter_at_once(placements):
+    """review209: the constant start's first check finds nearest filtering from Mitsuba's lookup of a random
+    field, and the next data are rebound to it (one full reading)."""
+    d = grid_scene(np.full((5, 6, 7), 0.5, np.float32), integrator={"type": "raycast"}, res=(16, 16))
+    d["cube"]["interior"]["sigma_t"]["filter_type"] = "nearest"
+    scene = mi.load_dict(d)
+    R = scene.integrator().renderer
+    g = R.grid(scene)
+    assert g.checked_alone and g.filter == "nearest" and g.wrap == "clamp"
+    params = mi.traverse(scene)
+    params[KEY] = mi.TensorXf(np.random.default_rng(4).uniform(0, 1, (5, 6, 7, 1)).astype(np.float32))
+    params.update()
+    g = R.grid(scene)
+    assert len(placements) == 1 and g.filter == "nearest" and g.checked_alone

@@ -1493,7 +1493,9 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> bo
     rotated grid's bounding box and its wrap mode reach) and inside it; sets ``grid.filter`` and
     ``grid.wrap`` to the gridvolume's ``filter_type`` and ``wrap_mode``, the pair whose twin
     (:func:`lookup_ref`) matches Mitsuba there. Returns whether that pair was the only one that matched
-    (False: the data could not tell them apart, e.g. constant data)."""
+    (False: the data could not tell them apart, e.g. constant data), or, with :data:`RESOLVE_BY_TANGENT`, whether
+    Mitsuba's lookup of a random field told them apart or read alike under every pair still matching (a grid of
+    one voxel along every axis: any pair is its lookup, for any data)."""
     rng = np.random.default_rng(seed)
     inside = rng.uniform(0.02, 0.98, size=(n, 3))
     outside = rng.uniform(-1.6, 2.6, size=(8 * n, 3))
@@ -1527,10 +1529,11 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> bo
             "the filters trilinear, nearest with the wrap modes clamp, repeat, mirror (max differences "
             f"{', '.join(f'{f}/{w} {e:.3g}' for (f, w), e in errs.items())}); please report this scene"
         )
+    told = False
     if len(found) > 1 and RESOLVE_BY_TANGENT:
-        found = _resolve_by_tangent(grid, medium, points, found)
+        found, told = _resolve_by_tangent(grid, medium, points, found)
     grid.filter, grid.wrap = found[0]  # constant data matches all: trilinear and clamp, the defaults
-    return len(found) == 1
+    return len(found) == 1 or told
 
 
 # True: where the data cannot tell the filter and wrap mode apart (constant data, as Mitsuba's volume
@@ -1542,8 +1545,11 @@ def _check_against_mitsuba(grid: Grid, medium, n: int = 64, seed: int = 7) -> bo
 RESOLVE_BY_TANGENT = True
 
 
-def _resolve_by_tangent(grid: Grid, medium, points: np.ndarray, found: list) -> list:
-    """The pairs of ``found`` (filter, wrap) whose twin matches Mitsuba's lookup of a random field.
+def _resolve_by_tangent(grid: Grid, medium, points: np.ndarray, found: list) -> tuple[list, bool]:
+    """The pairs of ``found`` (filter, wrap) whose twin matches Mitsuba's lookup of a random field, and whether
+    the field was looked up (False: ``found`` kept, as below). Pairs that still match all read the random
+    field alike at the probe points: the same voxels with the same weights, so for any data the same lookup
+    (a one-voxel grid: kept, not checked afresh at its every ``params.update()``).
 
     The lookup is linear in the data, so its forward derivative along a tangent ``t`` on the data is the
     lookup of ``t``: a field of random values in [0.5, 1.5] reads differently under every filter and wrap
@@ -1553,7 +1559,7 @@ def _resolve_by_tangent(grid: Grid, medium, points: np.ndarray, found: list) -> 
     params = mi.traverse(medium)
     key = "sigma_t.data"
     if key not in params or spectral_upsampled(tuple(params[key].shape)):
-        return found
+        return found, False
     vol = params.properties[key][2]
     shape = tuple(int(s) for s in params[key].shape)
     field = np.random.default_rng(11).uniform(0.5, 1.5, size=shape[:3]).astype(np.float32)
@@ -1564,7 +1570,7 @@ def _resolve_by_tangent(grid: Grid, medium, points: np.ndarray, found: list) -> 
     tol = _check_tolerance(field, 1.0, mi.variant(), (0.5, 1.5))
     kept = [(f, w) for f, w in found
             if float(np.abs(lookup_ref(field, points, w, f) - theirs).max(initial=0.0)) <= tol]
-    return kept or found
+    return (kept, True) if kept else (found, False)
 
 
 def _wrap_ref(i: np.ndarray, n: int, wrap: str) -> np.ndarray:
