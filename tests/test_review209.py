@@ -151,3 +151,38 @@ def test_symmetric_blob_under_mirror():
     rev = float(np.sum(g * direction))
     fd = _central_difference(scene(), blob, direction, 1e-3)
     assert abs(rev - fd) <= 3e-3 * abs(fd), (rev, fd)
+
+
+def test_the_readme_twin_call_on_a_scene():
+    """The README sends a user to the float64 twin ``rcq.march.march_ref`` to check a gradient and now says how
+    to call it on a scene: ``R = scene.integrator().renderer; C, T = march_ref(R.grid(scene), R.options, o, d)``,
+    the pixel ``C + T * background``. One ray of a 1x1 orthographic camera 1e-6 wide along ``d`` (a linear TF,
+    jitter off, no early termination), rendered by the kernel, against the twin: float32 marching, 5.5e-7 apart,
+    within 2e-6 (the README: 1e-7 to 1.1e-6 of the twin)."""
+    T = mi.ScalarTransform4f
+    z, y, x = np.mgrid[0:6, 7:14, 8:16].astype(np.float32)
+    data = (x + y + z)[..., None] / 35.0
+    o = np.array([[0.3, 0.5, 3.0]])
+    d = np.array([[-0.3, -0.5, -3.0]])
+    d /= np.linalg.norm(d)
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "raycast", "termination": 0.0, "tf": "linear",
+                       "tf_points": "0 0.1 0.1 0.1 0.05; 0.5 0.9 0.5 0.1 0.2; 1 0.2 0.6 0.9 0.8"},
+        "sensor": {"type": "orthographic",  # parallel rays, of origins within 1e-6 of o: the twin's ray
+                   "to_world": T().look_at(origin=o[0].tolist(), target=(o[0] + d[0]).tolist(), up=[0, 1, 0])
+                   @ T().scale([1e-6, 1e-6, 1.0]),
+                   "sampler": {"type": "independent", "sample_count": 1},
+                   "film": {"type": "hdrfilm", "width": 1, "height": 1, "rfilter": {"type": "box"}}},
+        "em": {"type": "constant", "radiance": {"type": "rgb", "value": 0.25}},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(data),
+                                                                  "to_world": T().scale([1.0, 0.9, 0.8])}}}})
+    pixel = np.array(mi.render(scene)).reshape(3)
+    from rcq.march.march_ref import march_ref
+
+    R = scene.integrator().renderer
+    C, Tr = march_ref(R.grid(scene), R.options, o, d)
+    twin = C[0] + Tr[0] * 0.25
+    assert 0.0 < Tr[0] < 0.9 and np.all(C[0] > 0.05)  # the ray crosses the medium
+    np.testing.assert_allclose(pixel, twin, atol=2e-6)
