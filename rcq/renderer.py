@@ -45,6 +45,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+import rcq.march.adjoint as adjoint_module
 import rcq.march.march as march_module
 from rcq import backend
 from rcq.errors import OptionError, SceneError
@@ -2703,9 +2704,14 @@ class VolumeRenderer:
                 tf = plan.opts.tf
                 with dr.resume_grad():
                     loss = dr.zeros(mi.Float, 1)
-                    for key, value, grad in zip(TF_ARRAYS, (tf._color, tf._alpha),
-                                                (mi.Color3f(*gc.T.astype(np.float32)), mi.Float(ga.astype(np.float32))),
-                                                strict=True):
+                    # (the points' gradients copied to aligned memory, backend.device_array: mapped from NumPy, the
+                    # optimiser's step kernel depended on where NumPy allocated them, and recompiled: review206)
+                    def on_device(a):
+                        return backend.device_array(mi.Float, a)
+
+                    grads = (mi.Color3f(*(on_device(gc[:, ch].astype(np.float32)) for ch in range(3))),
+                             on_device(ga.astype(np.float32)))
+                    for key, value, grad in zip(TF_ARRAYS, (tf._color, tf._alpha), grads, strict=True):
                         if key in inputs:
                             loss += dr.sum(dr.sum(value * grad))
                     dr.backward_from(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
@@ -2949,15 +2955,22 @@ class VolumeRenderer:
             id(skipper), np.asarray(getattr(tf, "points", ()), np.float64).tobytes()))
         kept = getattr(self, "_capacity_kept", None)
         fits = kept is not None and kept[0]() is self._grid and kept[1] == key
+        # the most slots this renderer's compacted arrays of bricks like these held (review206, with ROUND_SLOTS): the
+        # array's size is a literal of the replay's kernel, so it only grows, and a fit's gradients (new data each
+        # step, several views each) reuse the compiled replay instead of compiling it for each count of marks
+        shape = (tuple(int(n) for n in bricks.nb), marks.brick, marks.origin)
+        floor = getattr(self, "_slots_floor", None)
+        floor = floor[1] if adjoint_module.ROUND_SLOTS and floor is not None and floor[0] == shape else 0
         if deferred and self.compact_deferred and fits:
             if kept[3] is None or not np.array_equal(kept[3][0], allowed):
-                kept[3] = (allowed, mi.UInt32(allowed.ravel().astype(np.uint32)))
-            slots = DeviceSlots(bricks, marks.flags, allowed, kept[2], allowed_device=kept[3][1])
+                kept[3] = (allowed, backend.device_array(mi.UInt32, allowed.ravel().astype(np.uint32)))
+            slots = DeviceSlots(bricks, marks.flags, allowed, max(kept[2], floor), allowed_device=kept[3][1])
         else:
             used = np.array(marks.flags).reshape(allowed.shape) != 0  # (a read-back: the render's kernel first)
-            slots = CellSlots(bricks, used & allowed)
+            slots = CellSlots(bricks, used & allowed, at_least=floor)
         if not slots.pays(samples):
             return None
+        self._slots_floor = (shape, slots.allocated)
         if not slots.deferred and self._grid is not None:
             self._capacity_kept = [weakref.ref(self._grid), key, self._capacity(slots.count),
                                    None if not fits else kept[3]]

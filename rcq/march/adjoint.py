@@ -447,6 +447,26 @@ PACKED_BUDGET = 64 * 2**20
 #: 4 times the floats, 8 copies where there were 2, and wrote 0.16 ns and 1 / 16: the same rule)
 PACKED_SAMPLES_PER_FLOAT = 1.0 / 4.0
 
+#: :class:`CellSlots` and :class:`DeviceSlots` allocate their slots rounded up to :func:`slots_allocated` (at most
+#: an eighth more, never written: zeros). The compacted array's size is a literal of the replay's kernel (Dr.Jit's
+#: ``ReduceMode.Expand`` offsets each thread's copy of the target by its size), so where the marked bricks'
+#: count moved from one gradient to the next (a reconstruction's views of one iteration, each step's new data) the
+#: replay compiled again: 3 kernels an iteration on review206's 16^3 grid in TF mode at 3 views (920 operations,
+#: 7936 and 8960 places). With it the renderer also keeps the most slots allocated so far for bricks of one shape
+#: (``at_least``): the size then only grows, a few times in a fit's first iterations. False: exactly the marked
+#: bricks, no floor (the code before; :class:`DeviceSlots`' capacity stays an opaque value either way).
+ROUND_SLOTS = True
+
+
+def slots_allocated(count: int) -> int:
+    """``count`` slots rounded up to a multiple of 2^(k - 3) for ``count`` in [2^k, 2^(k+1)): eight sizes an octave,
+    at most an eighth more; ``count`` itself below 8 or with :data:`ROUND_SLOTS` off."""
+    count = int(count)
+    if not ROUND_SLOTS or count < 8:
+        return count
+    step = 1 << (count.bit_length() - 4)
+    return -(-count // step) * step
+
 
 def _llvm() -> bool:
     return dr.backend_v(mi.Float) == dr.JitBackend.LLVM
@@ -545,20 +565,25 @@ class CellSlots:
 
     :attr:`table` (``mi.UInt32``, one entry per brick of the bricks' order): the brick's slot, or :attr:`NONE`
     (a sample there is masked out of the packet scatter: none where the marks came from the same samples);
-    :attr:`places`: the compacted array's places (slots times ``brick``\ :sup:`3`); :attr:`out_bricks`: the
-    bricks whose voxels can receive a share (the slots' bricks and their neighbours one brick up along any axes:
-    a voxel at place c is corner 1 of the cell at c - 1), which :func:`compact_corner_sums` visits."""
+    :attr:`places`: the compacted array's places (the slots allocated, :func:`slots_allocated`, times
+    ``brick``\ :sup:`3`); :attr:`out_bricks`: the bricks whose voxels can receive a share (the slots' bricks and
+    their neighbours one brick up along any axes: a voxel at place c is corner 1 of the cell at c - 1), which
+    :func:`compact_corner_sums` visits."""
 
     NONE = 0xFFFFFFFF
 
     #: whether :meth:`resolve` is still to come (:class:`DeviceSlots`)
     deferred = False
 
-    def __init__(self, bricks: CellBricks, used: np.ndarray):
-        """``used``: (nbz, nby, nbx) bool, the bricks (in ``bricks``' order, x fastest) that get a slot."""
+    def __init__(self, bricks: CellBricks, used: np.ndarray, at_least: int = 0):
+        """``used``: (nbz, nby, nbx) bool, the bricks (in ``bricks``' order, x fastest) that get a slot; ``at_least``:
+        the slots to allocate at least (the caller's gradients before: the array's size, a literal of the replay's
+        kernel, then grows only; review206)."""
         self.bricks = bricks
         used = np.asarray(used, dtype=bool).reshape(tuple(bricks.nb[::-1]))
         self.count = int(used.sum())
+        #: the slots the compacted array holds (:func:`slots_allocated`)
+        self.allocated = slots_allocated(max(self.count, int(at_least)))
         slot = np.full(used.size, self.NONE, np.uint32)
         slot[used.ravel()] = np.arange(self.count, dtype=np.uint32)
         self.table = mi.UInt32(slot)
@@ -577,7 +602,7 @@ class CellSlots:
             out |= shifted
         self.out_bricks = mi.UInt32(np.flatnonzero(out.ravel()).astype(np.uint32))
         self.B3 = bricks.brick**3
-        self.places = self.count * self.B3
+        self.places = self.allocated * self.B3  # (the array as allocated)
         #: the fraction of the bricks that get a slot
         self.fraction = self.count / used.size
 
@@ -610,13 +635,15 @@ class DeviceSlots(CellSlots):
     deferred = True
 
     def __init__(self, bricks: CellBricks, flags, allowed: np.ndarray, capacity: int, allowed_device=None):
-        self.bricks, self.flags, self.capacity = bricks, flags, int(capacity)
+        self.bricks, self.flags, self.capacity = bricks, flags, slots_allocated(capacity)
+        self.allocated = self.capacity
         self.allowed = np.asarray(allowed, dtype=bool).reshape(tuple(bricks.nb[::-1]))
         if allowed_device is None:
             allowed_device = mi.UInt32(self.allowed.ravel().astype(np.uint32))
         used = dr.select((flags != 0) & (allowed_device != 0), mi.UInt32(1), mi.UInt32(0))
         slot = dr.prefix_sum(used)
-        self.table = dr.select((used != 0) & (slot < self.capacity), slot, mi.UInt32(self.NONE))
+        # (the capacity opaque: a kernel input, not a literal; review206)
+        self.table = dr.select((used != 0) & (slot < dr.opaque(mi.UInt32, self.capacity)), slot, mi.UInt32(self.NONE))
         self.B3 = bricks.brick**3
         self.places = self.capacity * self.B3
         self.count = None  # (known at resolve)

@@ -71,6 +71,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.backend import device_array
 from rcq.optics.opacity import neg_log1m, one_minus_exp
 
 
@@ -371,10 +372,10 @@ def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     # (float64 sums: a 64-point TF's pieces are some millions, whose float32 sum lost 3e-5 of the largest)
     grad_c = dr.zeros(mi.Float64, 3 * K)
     grad_a = dr.zeros(mi.Float64, K)
-    C0, A0 = mi.Color3f(*col.T), mi.Float(alp)
+    C0, A0 = _device_colour(col), device_array(mi.Float, alp)
     counts = np.zeros(ent.size, np.int64)
     for start in range(0, ent.size, int(lanes)):
-        block = mi.UInt32(ent[start:start + int(lanes)].astype(np.uint32))
+        block = device_array(mi.UInt32, ent[start:start + int(lanes)].astype(np.uint32))
         if reverse:
             cnt = _piece_bound(tf, lo, hi, n, length_over_h, substeps, block)
         else:
@@ -401,7 +402,7 @@ def _piece_constants(tf, length_over_h, substeps):
     a_min = np.minimum(np.r_[a_pts[:1], a_pts], np.r_[a_pts, a_pts[-1:]])
     width_q = np.where(kappa > 0.0, PIECE_DEPTH / (float(length_over_h) * np.where(kappa > 0, kappa, 1.0)), 1.0)
     WQ = np.clip(np.nan_to_num(width_q, nan=1.0 / substeps), 1.0 / substeps, 1.0).astype(np.float32)
-    return mi.Float(x), mi.Bool((a_min >= 1.0).tolist()), mi.Float(WQ)
+    return device_array(mi.Float, x), mi.Bool((a_min >= 1.0).tolist()), device_array(mi.Float, WQ)
 
 
 def _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq):
@@ -549,11 +550,11 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
     (review175): the walk skips the pieces of width 0 (:func:`_walk_pieces`' ``skip``; ``counts`` must be its
     counts) and the opacities' share is one reverse pass (:func:`_reverse_opacities`)."""
     total = int(counts.sum())
-    idx = mi.UInt32(ent.astype(np.uint32))
-    offsets = mi.UInt32((np.cumsum(counts) - counts).astype(np.uint32))
+    idx = device_array(mi.UInt32, ent.astype(np.uint32))
+    offsets = device_array(mi.UInt32, (np.cumsum(counts) - counts).astype(np.uint32))
     rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
     if reverse:  # (counts a bound, _piece_bound: the slots past a lane's own count keep T = 0, its lane's)
-        rec[7] = mi.Float(np.repeat(np.arange(ent.size, dtype=np.float32), counts))
+        rec[7] = device_array(mi.Float, np.repeat(np.arange(ent.size, dtype=np.float32), counts))
     with dr.suspend_grad():
         C_tot, tau_tot, made = _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offsets, rec,
                                             skip=reverse)
@@ -562,10 +563,10 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
         return
     open_ = tau_tot < 1e30
     Ge = G[ent]
-    gC = mi.Color3f(*[mi.Float(Ge[:, ch].astype(np.float32)) for ch in range(3)])
-    g_tau = dr.select(open_, mi.Float(Ge[:, 3].astype(np.float32)) * dr.exp(-tau_tot), 0.0)
+    gC = _device_colour(Ge[:, :3].astype(np.float32))
+    g_tau = dr.select(open_, device_array(mi.Float, Ge[:, 3].astype(np.float32)) * dr.exp(-tau_tot), 0.0)
     if Gt is not None:
-        g_tau += dr.select(open_, mi.Float(Gt[ent].astype(np.float32)), 0.0)
+        g_tau += dr.select(open_, device_array(mi.Float, Gt[ent].astype(np.float32)), 0.0)
     # the tau coefficient's share of the later pieces: g_C . C_tot per lane, less g_C . C_after per piece
     lane = mi.UInt32(rec[7])
     u, u_next, q = rec[0], rec[1], mi.UInt32(rec[2])
@@ -679,7 +680,7 @@ def _composite_lanes(tf, lo, hi, n, k, X=None):
     no entry crosses it whole); ``X``: the TF's breaks as an array already made (default: made here)."""
     x = tf.points[:, 0].astype(np.float32)
     K = len(x)
-    X = mi.Float(x) if X is None else X
+    X = device_array(mi.Float, x) if X is None else X
     m = mi.Int32(k // (K + 1)) - (n - 1)
     q = k % (K + 1)
     step = dr.opaque(mi.Float, (hi - lo) / max(n - 1, 1))
@@ -828,7 +829,7 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     K = tf.points.shape[0]
     grad_c = dr.zeros(mi.Float64, 3 * K)
     grad_a = dr.zeros(mi.Float64, K)
-    C0, A0 = mi.Color3f(*col.T), mi.Float(alp)
+    C0, A0 = _device_colour(col), device_array(mi.Float, alp)
     with dr.suspend_grad():
         Cq, Eq, Tq = _interval_composites(tf, lo, hi, n, length_over_h, substeps)
         good = _composites_finite(tf, lo, hi, n, length_over_h, substeps, C0, A0)
@@ -839,7 +840,7 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     diff = dr.zeros(mi.Float64, lanes_c + 1)  # B's per-entry part, as a difference array
     counts = np.zeros(ent.size, np.int64)
     for start in range(0, ent.size, int(lanes)):
-        block = mi.UInt32(ent[start:start + int(lanes)].astype(np.uint32))
+        block = device_array(mi.UInt32, ent[start:start + int(lanes)].astype(np.uint32))
         with dr.suspend_grad():
             cnt = _walk_shared(tf, lo, hi, n, length_over_h, substeps, block, C0, A0, Cq, Eq, Tq, good)[2]
         counts[start:start + int(lanes)] = np.array(cnt).astype(np.int64)
@@ -862,17 +863,17 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     with dr.suspend_grad():
         _, cnt = _walk_composites(tf, lo, hi, n, length_over_h, substeps, kk, C0, A0)
     cnt = np.array(cnt).astype(np.int64)
-    offsets = mi.UInt32((np.cumsum(cnt) - cnt).astype(np.uint32))
+    offsets = device_array(mi.UInt32, (np.cumsum(cnt) - cnt).astype(np.uint32))
     total = int(cnt.sum())
     rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
-    rec[7] = mi.Float(np.repeat(np.arange(cnt.size, dtype=np.float32), cnt))
+    rec[7] = device_array(mi.Float, np.repeat(np.arange(cnt.size, dtype=np.float32), cnt))
     with dr.suspend_grad():
         C_q, made = _walk_composites(tf, lo, hi, n, length_over_h, substeps, kk, C0, A0, offsets, rec)
         dr.eval(C_q, made, rec)
     if total:
         lane = mi.UInt32(rec[7])
         A = mi.Color3f(*[mi.Float(dr.gather(mi.Float64, acc[ch], kk)) for ch in range(3)])
-        B = dr.gather(mi.Float, mi.Float(B_np.astype(np.float32)), kk)
+        B = dr.gather(mi.Float, device_array(mi.Float, B_np.astype(np.float32)), kk)
         g_l = dr.gather(mi.Color3f, A, lane)
         coef_tau = dr.gather(mi.Float, B, lane) - dr.dot(g_l, dr.gather(mi.Color3f, C_q, lane)
                                                         - mi.Color3f(rec[4], rec[5], rec[6]))
@@ -900,9 +901,9 @@ def _composites_finite(tf, lo, hi, n, length_over_h, substeps, C0, A0):
     total = int(cnt.sum())
     if total == 0:
         return good
-    offsets = mi.UInt32((np.cumsum(cnt) - cnt).astype(np.uint32))
+    offsets = device_array(mi.UInt32, (np.cumsum(cnt) - cnt).astype(np.uint32))
     rec = [dr.zeros(mi.Float, total) for _ in range(8)]
-    rec[7] = mi.Float(np.repeat(np.arange(cnt.size, dtype=np.float32), cnt))
+    rec[7] = device_array(mi.Float, np.repeat(np.arange(cnt.size, dtype=np.float32), cnt))
     with dr.suspend_grad():
         _walk_composites(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, offsets, rec)
         dr.eval(rec)
@@ -933,20 +934,20 @@ def _shared_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
     """:func:`_tf_adjoint_shared` for the entries ``ent`` (``counts``: :func:`_walk_shared`'s bounds): their partial
     pieces carried to the points, their whole intervals' shares scatter-added into ``acc`` and ``diff``."""
     total = int(counts.sum())
-    idx = mi.UInt32(ent.astype(np.uint32))
-    offsets = mi.UInt32((np.cumsum(counts) - counts).astype(np.uint32))
+    idx = device_array(mi.UInt32, ent.astype(np.uint32))
+    offsets = device_array(mi.UInt32, (np.cumsum(counts) - counts).astype(np.uint32))
     rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
-    rec[7] = mi.Float(np.repeat(np.arange(ent.size, dtype=np.float32), counts))
+    rec[7] = device_array(mi.Float, np.repeat(np.arange(ent.size, dtype=np.float32), counts))
     Ge = G[ent]
-    gC = mi.Color3f(*[mi.Float(Ge[:, ch].astype(np.float32)) for ch in range(3)])
+    gC = _device_colour(Ge[:, :3].astype(np.float32))
     with dr.suspend_grad():
         C_tot, tau_tot, made, k_first, k_last = _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0,
                                                              Cq, Eq, Tq, good, offsets, rec, gC, acc)
         dr.eval(C_tot, tau_tot, made, k_first, k_last, rec, acc)
     open_ = tau_tot < 1e30
-    g_tau = dr.select(open_, mi.Float(Ge[:, 3].astype(np.float32)) * dr.exp(-tau_tot), 0.0)
+    g_tau = dr.select(open_, device_array(mi.Float, Ge[:, 3].astype(np.float32)) * dr.exp(-tau_tot), 0.0)
     if Gt is not None:
-        g_tau += dr.select(open_, mi.Float(Gt[ent].astype(np.float32)), 0.0)
+        g_tau += dr.select(open_, device_array(mi.Float, Gt[ent].astype(np.float32)), 0.0)
     with dr.suspend_grad():
         has = k_first != NO_LANE
         x = mi.Float64(g_tau - dr.dot(gC, C_tot))
@@ -1062,13 +1063,13 @@ def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp
     by one forward-mode build, the tangent :math:`\epsilon\,h_p` on the opacity's interpolant), NumPy
     (:func:`tf_adjoint`)."""
     with dr.resume_grad(when=opacity is not None):
-        C, A = mi.Color3f(*col.T), mi.Float(alp)
+        C, A = _device_colour(col), device_array(mi.Float, alp)
         eps = mi.Float(0.0)
         if opacity is not None:
             dr.enable_grad(C, A)  # (zero tangents: a captured array of another width needs AD, range_derivatives)
             dr.enable_grad(eps)
             dr.set_grad(eps, 1.0)
-        P = mi.UInt32(lane_p.astype(np.uint32))
+        P = device_array(mi.UInt32, lane_p.astype(np.uint32))
 
         def classify(v):
             k, k1, t, raw_c, raw_a = tf.lookup_arrays(v, C, A)
@@ -1078,8 +1079,9 @@ def _lane_build(tf, lo, hi, n, length_over_h, substeps, lane_e, lane_p, col, alp
                 return mi.Color3f(*[dr.select(inside[ch], h, 0.0) for ch in range(3)]), dr.clip(raw_a, 0.0, 1.0)
             return dr.clip(raw_c, 0.0, 1.0), dr.clip(raw_a + eps * h, 0.0, 1.0)
 
+        lanes_e = device_array(mi.UInt32, lane_e.astype(np.uint32))
         (Cs, alpha_e), tau = _build_table_linear(tf, lo, hi, n, length_over_h, substeps, wrt="tf",
-                                                 classify=classify, idx=mi.UInt32(lane_e.astype(np.uint32)),
+                                                 classify=classify, idx=lanes_e,
                                                  by_lane=True, clip_colour=opacity is not None, tie_inside=True)
         if opacity is None:
             dr.eval(Cs)
@@ -1114,7 +1116,7 @@ def _piece_end(u, u_cut, u_brk, u_end):
 def _const(values, wrt):
     """``mi.Float(values)``, an AD variable (of zero tangent) in a build with ``wrt`` (see
     :func:`range_derivatives`)."""
-    out = mi.Float(values)
+    out = device_array(mi.Float, values) if isinstance(values, np.ndarray) else mi.Float(values)
     if wrt is not None:
         dr.enable_grad(out)
     return out
@@ -1244,6 +1246,15 @@ def _linear_constants(tf, length_over_h, substeps, wrt=None):
     width_q = np.where(kappa > 0.0, PIECE_DEPTH / (float(length_over_h) * np.where(kappa > 0, kappa, 1.0)), 1.0)
     WQ = _const(np.clip(np.nan_to_num(width_q, nan=1.0 / substeps), 1.0 / substeps, 1.0).astype(np.float32), wrt)
     return X, len(x), OPQ, WQ, lam
+
+
+def _device_colour(values):
+    """``mi.Color3f`` of the (K, 3) NumPy ``values``, each channel copied to aligned memory
+    (:func:`rcq.backend.device_array`: a NumPy array that Dr.Jit's LLVM backend maps in place is read by a
+    kernel that depends on where NumPy allocated it, so a TF fit's every gradient could compile its adjoint's
+    kernels again; review206)."""
+    values = np.asarray(values)
+    return mi.Color3f(*(device_array(mi.Float, np.ascontiguousarray(values[:, ch])) for ch in range(3)))
 
 
 def _clip_unit(a):
