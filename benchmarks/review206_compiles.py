@@ -4,9 +4,10 @@ Issue 17 asks that ``params.update()`` reuse the compiled kernels, and its fits 
 runs a user's loop of ``--iterations`` iterations (default 10): ``opt = mi.ad.Adam(lr)`` over the case's keys of
 ``mi.traverse(scene)``, then at iteration i ``img = mi.render(scene, params, spp=1, seed=i)``, the mean squared
 error to a target (rendered once before, from other values), ``dr.backward``, ``opt.step()``, the values clipped
-to their range, ``params.update(opt)``. Per iteration: the JIT kernels launched whose ``cache_hit`` is False in
-Dr.Jit's kernel history (compiled, or loaded from the disk cache: either way a kernel not seen before in the
-process) and the iteration's wall-clock seconds.
+to their range, ``params.update(opt)``. Per iteration: the JIT kernels launched whose hash no earlier iteration
+launched (Dr.Jit's kernel history: compiled, or loaded from the disk cache, either way a new kernel: its codegen
+and a load at least), the launches compiled (``cache_hit`` False: not in ~/.drjit either; with ``HOME`` an empty
+folder, a first user's), the LLVM backend's compile time of those (ms) and the iteration's wall-clock seconds.
 
 Cases: MNI (``scenes/mni.xml``, as ``grad_cost_scan.py`` builds it) and a small 16^3 grid: TF colours and opacities
 (``tf_points_color``, ``tf_points_alpha``); the grid's ``sigma_t.data`` in TF mode and in physical mode; an
@@ -119,7 +120,7 @@ def run_loop(scene, suffixes, iterations: int, lr: float = 0.02, views: int = 1)
     for k in keys:
         opt[k] = params[k]
     params.update(opt)
-    compiles, missed, seconds, hashes, seen = [], [], [], [], set()
+    compiles, missed, seconds, hashes, seen, build_ms = [], [], [], [], set(), []
     was = dr.flag(dr.JitFlag.KernelHistory)
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
@@ -139,13 +140,15 @@ def run_loop(scene, suffixes, iterations: int, lr: float = 0.02, views: int = 1)
             seconds.append(time.perf_counter() - t0)
             hist = dr.kernel_history((dr.KernelType.JIT,))
             missed.append(sum(1 for k in hist if not k["cache_hit"]))
+            # the LLVM backend's compile time (ms) of the kernels not cached (codegen, every launch's, left out)
+            build_ms.append(sum(k.get("backend_time", 0.0) for k in hist))
             new = list({k["hash"]: k for k in hist if k["hash"] not in seen}.values())  # (distinct)
             seen.update(k["hash"] for k in hist)
             compiles.append(len(new))
             hashes.append([f"{k['hash'][:8]}/{k['operation_count']}ops/{k['size']}" for k in new])
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, was)
-    return {"compiles": compiles, "cache_misses": missed, "seconds": seconds, "hashes": hashes}
+    return {"compiles": compiles, "cache_misses": missed, "seconds": seconds, "hashes": hashes, "build_ms": build_ms}
 
 
 def main(argv=None) -> int:
@@ -169,8 +172,10 @@ def main(argv=None) -> int:
         r = run_loop(make(), keys, args.iterations, views=views[0] if views else 1)
         r["case"] = name
         rows.append(r)
-        print(f"{name:42s} new kernels {r['compiles']} (compiled: {r['cache_misses']})  s/it (from the 4th) "
-              f"{statistics.median(r['seconds'][3:]):.4f}  first {r['seconds'][0]:.2f}", flush=True)
+        later = r["seconds"][1:] or r["seconds"]
+        print(f"{name:42s} new kernels {r['compiles']} (compiled: {r['cache_misses']})  s/it after the first: "
+              f"median {statistics.median(later):.4f}, mean {statistics.mean(later):.4f}; first "
+              f"{r['seconds'][0]:.2f}; LLVM compile ms after the first {sum(r['build_ms'][1:]):.0f}", flush=True)
         for i, h in enumerate(r["hashes"]):
             if i > 0 and h:
                 print(f"    iteration {i}: {h}", flush=True)
