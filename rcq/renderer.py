@@ -2964,10 +2964,11 @@ class VolumeRenderer:
         if deferred and self.compact_deferred and fits:
             if kept[3] is None or not np.array_equal(kept[3][0], allowed):
                 kept[3] = (allowed, backend.device_array(mi.UInt32, allowed.ravel().astype(np.uint32)))
-            slots = DeviceSlots(bricks, marks.flags, allowed, max(kept[2], floor), allowed_device=kept[3][1])
+            slots = DeviceSlots(bricks, marks.flags, allowed, kept[2], allowed_device=kept[3][1])
         else:
             used = np.array(marks.flags).reshape(allowed.shape) != 0  # (a read-back: the render's kernel first)
-            slots = CellSlots(bricks, used & allowed, at_least=floor)
+            slots = CellSlots(bricks, used & allowed)
+        slots.reserve(floor)
         if not slots.pays(samples):
             return None
         self._slots_floor = (shape, slots.allocated)

@@ -225,8 +225,8 @@ def test_rounded_slots_give_the_same_gradient_bit_for_bit(monkeypatch, one_threa
 
 @pytest.mark.parametrize("kind", ["CellSlots", "DeviceSlots"])
 def test_the_slots_hold_what_they_allocate(kind):
-    """The compacted array's places are the slots allocated (rounded, and not below ``at_least``) times brick^3, and
-    a DeviceSlots' table gives no slot at or past its (rounded) capacity."""
+    """The compacted array's places are the slots allocated (rounded, and raised by :meth:`reserve`) times brick^3,
+    and a DeviceSlots' table gives no slot at or past its capacity (unrounded: the slots handed out as before)."""
     from types import SimpleNamespace
 
     bricks = SimpleNamespace(nb=(5, 4, 3), brick=4, shift=2)  # (the slots read the bricks' geometry alone)
@@ -235,13 +235,17 @@ def test_the_slots_hold_what_they_allocate(kind):
     used.ravel()[::3] = True
     count = int(used.sum())
     if kind == "CellSlots":
-        s = adjoint_module.CellSlots(bricks, used, at_least=count + 20)
-        assert s.count == count and s.allocated == slots_allocated(count + 20)
+        s = adjoint_module.CellSlots(bricks, used)
+        assert s.count == count and s.allocated == slots_allocated(count)
+        table = np.array(s.table)
+        assert table[table != s.NONE].max() == count - 1
     else:
         flags = mi.UInt32(used.ravel().astype(np.uint32))
         s = adjoint_module.DeviceSlots(bricks, flags, np.ones(nb, bool), count - 5)
-        assert s.capacity == s.allocated == slots_allocated(count - 5)
-        table = np.array(s.table)
-        assert table[table != s.NONE].max() == s.capacity - 1
-        assert not s.resolve() or count <= s.capacity
+        assert s.capacity == count - 5 and s.allocated == slots_allocated(count - 5)
+        table = np.array(s.table)  # (no slot at or past the capacity: 5 marked bricks left without)
+        assert table[table != s.NONE].max() == s.capacity - 1 and int((table != s.NONE).sum()) == count - 5
+        assert not s.resolve()  # (more marked than the capacity: replayed again)
     assert s.places == s.allocated * bricks.brick**3
+    s.reserve(count + 20)  # (a floor above: the array grows, the slots handed out stay)
+    assert s.allocated == slots_allocated(count + 20) and s.places == s.allocated * bricks.brick**3

@@ -453,8 +453,9 @@ PACKED_SAMPLES_PER_FLOAT = 1.0 / 4.0
 #: count moved from one gradient to the next (a reconstruction's views of one iteration, each step's new data) the
 #: replay compiled again: 3 kernels an iteration on review206's 16^3 grid in TF mode at 3 views (920 operations,
 #: 7936 and 8960 places). With it the renderer also keeps the most slots allocated so far for bricks of one shape
-#: (``at_least``): the size then only grows, a few times in a fit's first iterations. False: exactly the marked
-#: bricks, no floor (the code before; :class:`DeviceSlots`' capacity stays an opaque value either way).
+#: (:meth:`CellSlots.reserve`): the size then only grows, a few times in a fit's first iterations. False: exactly
+#: the marked bricks (the capacity's), no floor (the code before; :class:`DeviceSlots`' capacity stays an opaque
+#: value either way).
 ROUND_SLOTS = True
 
 
@@ -575,15 +576,13 @@ class CellSlots:
     #: whether :meth:`resolve` is still to come (:class:`DeviceSlots`)
     deferred = False
 
-    def __init__(self, bricks: CellBricks, used: np.ndarray, at_least: int = 0):
-        """``used``: (nbz, nby, nbx) bool, the bricks (in ``bricks``' order, x fastest) that get a slot; ``at_least``:
-        the slots to allocate at least (the caller's gradients before: the array's size, a literal of the replay's
-        kernel, then grows only; review206)."""
+    def __init__(self, bricks: CellBricks, used: np.ndarray):
+        """``used``: (nbz, nby, nbx) bool, the bricks (in ``bricks``' order, x fastest) that get a slot."""
         self.bricks = bricks
         used = np.asarray(used, dtype=bool).reshape(tuple(bricks.nb[::-1]))
         self.count = int(used.sum())
-        #: the slots the compacted array holds (:func:`slots_allocated`)
-        self.allocated = slots_allocated(max(self.count, int(at_least)))
+        #: the slots the compacted array holds (:func:`slots_allocated`; :meth:`reserve`)
+        self.allocated = slots_allocated(self.count)
         slot = np.full(used.size, self.NONE, np.uint32)
         slot[used.ravel()] = np.arange(self.count, dtype=np.uint32)
         self.table = mi.UInt32(slot)
@@ -605,6 +604,13 @@ class CellSlots:
         self.places = self.allocated * self.B3  # (the array as allocated)
         #: the fraction of the bricks that get a slot
         self.fraction = self.count / used.size
+
+    def reserve(self, slots: int) -> None:
+        """Allocate at least ``slots`` slots (the caller's largest before, review206: the array's size is a literal of
+        the replay's kernel, so that it only grows), rounded as :func:`slots_allocated`; the slots handed out stay the
+        same. Before the replay allocates the array."""
+        self.allocated = slots_allocated(max(self.allocated, int(slots)))
+        self.places = self.allocated * self.B3
 
     def pays(self, samples: float) -> bool:
         """Whether the compacted array (one copy per :func:`expand_copies`) fits :data:`PACKED_BUDGET` and about
@@ -635,8 +641,8 @@ class DeviceSlots(CellSlots):
     deferred = True
 
     def __init__(self, bricks: CellBricks, flags, allowed: np.ndarray, capacity: int, allowed_device=None):
-        self.bricks, self.flags, self.capacity = bricks, flags, slots_allocated(capacity)
-        self.allocated = self.capacity
+        self.bricks, self.flags, self.capacity = bricks, flags, int(capacity)
+        self.allocated = slots_allocated(self.capacity)  # (the array's slots, at least the capacity: ROUND_SLOTS)
         self.allowed = np.asarray(allowed, dtype=bool).reshape(tuple(bricks.nb[::-1]))
         if allowed_device is None:
             allowed_device = mi.UInt32(self.allowed.ravel().astype(np.uint32))
@@ -645,7 +651,7 @@ class DeviceSlots(CellSlots):
         # (the capacity opaque: a kernel input, not a literal; review206)
         self.table = dr.select((used != 0) & (slot < dr.opaque(mi.UInt32, self.capacity)), slot, mi.UInt32(self.NONE))
         self.B3 = bricks.brick**3
-        self.places = self.capacity * self.B3
+        self.places = self.allocated * self.B3
         self.count = None  # (known at resolve)
         self.out_bricks = None
         dr.schedule(self.table)
@@ -664,8 +670,7 @@ class DeviceSlots(CellSlots):
         if self.count > self.capacity:
             return False
         self.deferred = False
-        self._finish(used)
-        self.places = self.capacity * self.B3  # (the array as allocated)
+        self._finish(used)  # (places: the array as allocated)
         dr.eval(self.out_bricks)
         return True
 
