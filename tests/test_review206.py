@@ -249,3 +249,22 @@ def test_the_slots_hold_what_they_allocate(kind):
     assert s.places == s.allocated * bricks.brick**3
     s.reserve(count + 20)  # (a floor above: the array grows, the slots handed out stay)
     assert s.allocated == slots_allocated(count + 20) and s.places == s.allocated * bricks.brick**3
+
+
+# -- the padding's index ------------------------------------------------------------------------------------------
+def test_the_padding_index_is_read_aligned():
+    """:func:`rcq.volume.lookup.padding_index` (the data gradient's fold of the edge padding, rebuilt where a grid of
+    another size was folded last) was mapped from NumPy: a NumPy array this large comes from glibc's mmap'd chunks,
+    16 bytes past a page, so every kernel reading it loaded with ``align 1`` (measured: the fold's gather and its
+    scatter-add, 2 kernels an iteration of the sphere's density fit), and a smaller one by chance. Now none, for
+    grids of several sizes taken in turn."""
+    from rcq.volume.lookup import padding_index
+
+    dr.kernel_history()
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+        for res in [(32, 32, 32), (5, 7, 9), (32, 32, 32), (16, 8, 4), (33, 31, 29)]:
+            dr.eval(padding_index(res) + 1)
+        hist = dr.kernel_history((dr.KernelType.JIT,))
+    assert len(hist) == 5
+    assert [bool(UNALIGNED.search(_ir(k))) for k in hist] == [False] * 5
+

@@ -43,6 +43,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from rcq.backend import device_array
 from rcq.errors import OptionError
 from rcq.optics.clamp import min_of
 from rcq.options import DATA_FORMATS
@@ -252,7 +253,9 @@ def padding_index(res):
         X, Y, Z = key[0]
         _PADDING_INDEX.clear()
         index = np.pad(np.arange(X * Y * Z, dtype=np.uint32).reshape(Z, Y, X), PAD, mode="edge").ravel()
-        _PADDING_INDEX[key] = mi.UInt32(index)
+        # (copied to aligned memory: mapped from NumPy, its kernels' hashes depended on where NumPy allocated it, and
+        # two grids' sizes taken in turn rebuilt it: review206)
+        _PADDING_INDEX[key] = device_array(mi.UInt32, index)
     return _PADDING_INDEX[key]
 
 
