@@ -7,7 +7,9 @@ error to a target (rendered once before, from other values), ``dr.backward``, ``
 to their range, ``params.update(opt)``. Per iteration: the JIT kernels launched whose hash no earlier iteration
 launched (Dr.Jit's kernel history: compiled, or loaded from the disk cache, either way a new kernel: its codegen
 and a load at least), the launches compiled (``cache_hit`` False: not in ~/.drjit either; with ``HOME`` an empty
-folder, a first user's), the LLVM backend's compile time of those (ms) and the iteration's wall-clock seconds.
+folder, a first user's), the LLVM backend's compile time of those (ms), the kernels that read an input Dr.Jit marks
+unaligned (a NumPy array mapped in place: its kernels' hashes depend on where NumPy allocated it) and the
+iteration's wall-clock seconds.
 
 Cases: MNI (``scenes/mni.xml``, as ``grad_cost_scan.py`` builds it) and a small 16^3 grid: TF colours and opacities
 (``tf_points_color``, ``tf_points_alpha``); the grid's ``sigma_t.data`` in TF mode and in physical mode; an
@@ -20,6 +22,7 @@ Cases: MNI (``scenes/mni.xml``, as ``grad_cost_scan.py`` builds it) and a small 
 from __future__ import annotations
 
 import argparse
+import re
 import time
 
 from common import add_variant, save_rows
@@ -91,6 +94,15 @@ def cases(res: int):
     ]
 
 
+#: a packet load of an input Dr.Jit marks unaligned, in a kernel's LLVM IR
+UNALIGNED = re.compile(r"= load <\d+ x \w+>, ptr %\w+, align 1,")
+
+
+def _ir(entry) -> str:
+    ir = entry.get("ir")
+    return ir.getvalue() if hasattr(ir, "getvalue") else str(ir)
+
+
 def _full_keys(params, suffixes):
     return [next(k for k in params.keys() if k.endswith(s)) for s in suffixes]
 
@@ -120,7 +132,7 @@ def run_loop(scene, suffixes, iterations: int, lr: float = 0.02, views: int = 1)
     for k in keys:
         opt[k] = params[k]
     params.update(opt)
-    compiles, missed, seconds, hashes, seen, build_ms = [], [], [], [], set(), []
+    compiles, missed, seconds, hashes, seen, build_ms, unaligned = [], [], [], [], set(), [], []
     was = dr.flag(dr.JitFlag.KernelHistory)
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
@@ -142,13 +154,16 @@ def run_loop(scene, suffixes, iterations: int, lr: float = 0.02, views: int = 1)
             missed.append(sum(1 for k in hist if not k["cache_hit"]))
             # the LLVM backend's compile time (ms) of the kernels not cached (codegen, every launch's, left out)
             build_ms.append(sum(k.get("backend_time", 0.0) for k in hist))
+            # the kernels reading an input Dr.Jit marks unaligned (NumPy's memory mapped in place: "align 1" loads)
+            unaligned.append(sum(1 for k in hist if UNALIGNED.search(_ir(k))))
             new = list({k["hash"]: k for k in hist if k["hash"] not in seen}.values())  # (distinct)
             seen.update(k["hash"] for k in hist)
             compiles.append(len(new))
             hashes.append([f"{k['hash'][:8]}/{k['operation_count']}ops/{k['size']}" for k in new])
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, was)
-    return {"compiles": compiles, "cache_misses": missed, "seconds": seconds, "hashes": hashes, "build_ms": build_ms}
+    return {"compiles": compiles, "cache_misses": missed, "seconds": seconds, "hashes": hashes, "build_ms": build_ms,
+            "unaligned": unaligned}
 
 
 def main(argv=None) -> int:
@@ -175,7 +190,8 @@ def main(argv=None) -> int:
         later = r["seconds"][1:] or r["seconds"]
         print(f"{name:42s} new kernels {r['compiles']} (compiled: {r['cache_misses']})  s/it after the first: "
               f"median {statistics.median(later):.4f}, mean {statistics.mean(later):.4f}; first "
-              f"{r['seconds'][0]:.2f}; LLVM compile ms after the first {sum(r['build_ms'][1:]):.0f}", flush=True)
+              f"{r['seconds'][0]:.2f}; LLVM compile ms after the first {sum(r['build_ms'][1:]):.0f}; kernels reading "
+              f"unaligned inputs {sum(r['unaligned'])}", flush=True)
         for i, h in enumerate(r["hashes"]):
             if i > 0 and h:
                 print(f"    iteration {i}: {h}", flush=True)
