@@ -2968,6 +2968,8 @@ class VolumeRenderer:
         else:
             used = np.array(marks.flags).reshape(allowed.shape) != 0  # (a read-back: the render's kernel first)
             slots = CellSlots(bricks, used & allowed)
+            if adjoint_module.ROUND_SLOTS:  # (as large as the next gradient's DeviceSlots: one replay kernel for both)
+                floor = max(floor, self._capacity(slots.count))
         slots.reserve(floor)
         if not slots.pays(samples):
             return None

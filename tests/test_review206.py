@@ -187,9 +187,10 @@ def test_a_density_fit_from_views_compiles_nothing_from_its_third_iteration(monk
     """sigma_t.data in TF mode from 3 views, 7 iterations. Before (ROUND_SLOTS off, the code before): the replays
     compiled again at most iterations, one per count of marked bricks (measured here [17, 2, 0, 2, 2, 2, 0, 0, 2, 2]
     over 10; the slots' table's kernel too, before its capacity was opaque). Now the second iteration may compile
-    the replay once more (the allocation grows to the largest count so far: here 56 and 72 slots in the first
-    iteration, 80 in the second, the marked bricks 55 to 63), and from the third none ([17, 1, 0, 0, 0, 0, 0, 0, 0,
-    0]). A growth is at least an eighth of an octave, so a whole fit compiles it a few times per doubling at most."""
+    the replay once more (the allocation grows to the largest so far: here 72 slots in the first iteration, 80 in
+    the second, the marked bricks 55 to 63 and the next capacity a sixteenth more), and from the third none ([16, 1,
+    0, 0, 0, 0, 0, 0, 0, 0]). A growth is at least an eighth of an octave, so a whole fit compiles it a few times per
+    doubling at most."""
     after = _density_fit(True, monkeypatch)
     assert after[0] > 0 and after[1] <= 2 and after[2:] == [0] * 5
     before = _density_fit(False, monkeypatch)
@@ -267,4 +268,35 @@ def test_the_padding_index_is_read_aligned():
         hist = dr.kernel_history((dr.KernelType.JIT,))
     assert len(hist) == 5
     assert [bool(UNALIGNED.search(_ir(k))) for k in hist] == [False] * 5
+
+
+def test_the_third_gradient_of_one_grid_compiles_no_replay_again(monkeypatch):
+    """Session 23's symptom: three gradients of one scene's unchanged data (a benchmark's warm-up, or a fit's views of
+    one step): the first through AD, the second the compacted flush with CellSlots (its marks read back: 53 slots
+    here), the third with DeviceSlots of the capacity 16 more (69). Before, the third compiled the replay again (the
+    array's size a literal: 3,392 then 4,416 places; 920 operations on review206's benchmark grid) besides the device
+    table's small kernels; now CellSlots allocate what the next DeviceSlots will (72 slots both), and the third
+    compiles only the table's (9, 64, 10 operations). ROUND_SLOTS off: the replay again."""
+    def third(round_slots):
+        monkeypatch.setattr(adjoint_module, "ROUND_SLOTS", round_slots)
+        scene = _scene(tf="linear", tf_points=PTS_ZERO)
+        params = mi.traverse(scene)
+        key = next(k for k in params.keys() if k.endswith("sigma_t.data"))
+        dr.enable_grad(params[key])
+        params.update()
+        seen, new = set(), []
+        dr.kernel_history()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+            for i in range(3):
+                img = mi.render(scene, params, spp=1, seed=i)
+                dr.backward(dr.sum(dr.square(img), axis=None))
+                dr.eval(dr.grad(params[key]))
+                dr.set_grad(params[key], 0.0)
+                hist = dr.kernel_history((dr.KernelType.JIT,))
+                new.append({k["hash"]: int(k["operation_count"]) for k in hist if k["hash"] not in seen})
+                seen |= set(new[-1])
+        assert scene.integrator().renderer._slots_floor is not None  # (the compacted flush taken)
+        return sorted(new[2].values())
+    assert max(third(True)) < 100
+    assert max(third(False)) > 500
 
