@@ -154,11 +154,12 @@ OPTIONS: tuple[Option, ...] = (
            "skip 8^3-voxel blocks where no sample can have opacity (exact bounds; a block walk before the "
            "march drops each ray's leading and trailing empty space and its longest gap): the image is bit "
            "for bit the same"),
-    Option("skip_gaps", "integer", 1,
+    Option("skip_gaps", "integer", 0,
            "with `empty_space_skipping`: how many of each ray's longest empty gaps (runs of empty blocks between "
-           "two non-empty ones) the block walk keeps for the march to jump, 1 to 8; 1 = the longest alone. More "
-           "take fewer samples where rays cross several gaps, and cost one compare per sample each (BENCHMARKS.md, "
-           "issue 19); pre-integrated: none", lo=1, hi=8),
+           "two non-empty ones) the block walk keeps for the march to jump, 1 to 8; 1 = the longest alone; 0 = auto: "
+           "per scene and camera, the K whose estimated time (from the block flags, one compare per sample per gap "
+           "kept) is least, 1 where no K saves more than it costs (BENCHMARKS.md, review208); pre-integrated: none",
+           lo=1, hi=8, zero="auto"),
     Option("data_format", "string", "float32",
            "storage of the data grid: `float32`, `float16` (half the memory, 11 significant bits; a grid whose "
            "largest magnitude is above 65504 or below 2^-14 = 6.1e-5 refused) or `uint8` (a quarter; 256 levels "

@@ -938,6 +938,8 @@ class VolumeRenderer:
         #: ``last_steps`` (evaluated with the image, in the same kernel).
         self.count_samples = False
         self.last_steps = None
+        #: ``skip_gaps`` auto: the K the last plans took (None: the option's own, or no skipping)
+        self.last_skip_gaps = None
         #: the integrator's traversed values that may carry gradients (name -> Dr.Jit value)
         self.gradient_arrays: dict = {}
         #: (grid key, the padded voxels' values): :meth:`_padded_values`
@@ -1393,7 +1395,36 @@ class VolumeRenderer:
         return self.plans(scene)[0]
 
     def plans(self, scene) -> list[MarchPlan]:
-        """One plan per volume (its own TF from ``volume_tf``, its own caches), sharing one compositor."""
+        """One plan per volume (its own TF from ``volume_tf``, its own caches), sharing one compositor; with
+        ``skip_gaps`` auto, each plan's K for the rendered camera (:meth:`_gap_counts`)."""
+        return self._gap_counts(scene, self._plans(scene))
+
+    def _gap_counts(self, scene, plans):
+        """``skip_gaps`` 0 (auto): each plan's K from its block flags and the rendered camera's position
+        (:meth:`rcq.march.skip.Skipper.gap_count`: a pinhole's, ``perspective`` or ``thinlens``; ``orthographic``, a
+        pinhole 1000 scene sizes behind it along its view, whose rays through the box are parallel within 1e-3; other
+        sensors, the view-less estimate); ``last_skip_gaps`` notes the first plan's."""
+        self.last_skip_gaps = None
+        if self.options.skip_gaps != 0:
+            return plans
+        sensor = self._sensor(scene)
+        pos = None
+        if sensor is not None and sensor.class_name() in ("PerspectiveCamera", "ThinLensCamera", "OrthographicCamera"):
+            m = np.array(sensor.world_transform().matrix, dtype=np.float64).reshape(4, 4)
+            pos = m[:, 3]
+            if sensor.class_name() == "OrthographicCamera":  # parallel rays: a pinhole far behind along the view
+                pos = pos - 1e3 * np.linalg.norm(np.asarray(scene.bbox().extents(), np.float64)) * np.append(
+                    m[:3, 2] / np.linalg.norm(m[:3, 2]), 0.0)
+        for p in plans:
+            if p.skipper is not None:
+                camera = None if pos is None else tuple(np.asarray(p.grid.to_local, np.float64) @ pos)[:3]
+                p.skip_gaps = p.skipper.gap_count(0, camera, p.opts.samples_per_voxel)
+                if self.last_skip_gaps is None:
+                    self.last_skip_gaps = p.skip_gaps
+        return plans
+
+    def _plans(self, scene) -> list[MarchPlan]:
+        """:meth:`plans` before ``skip_gaps`` auto's choice."""
         grids = self.grids(scene)
         self._check_volume_tf(grids)  # again: set_options may have changed volume_tf since the grids were read
         lights, view = self._lights_and_view(scene)
@@ -1589,7 +1620,7 @@ class VolumeRenderer:
                     f"supported (gradients enabled on {', '.join(self._media_input_names(grids, inputs))}): take "
                     "the reverse mode (dr.backward), which differentiates each medium's sigma_t.data there "
                     "(review188); " + _SEVERAL_VOLUMES_HINT)
-            return plans
+            return self._gap_counts(scene, plans)
         if len(grids) > 1:
             raise OptionError(
                 f"a forward-mode derivative (dr.forward) of a scene with several volumes ({_volume_names(grids)}) "
@@ -1664,7 +1695,7 @@ class VolumeRenderer:
                 tt = tf_tangents or {}
                 plan = dataclasses.replace(plan, table=plan.table.tf_carried(
                     tf._color, tf._alpha, tt.get("tf_points_color"), tt.get("tf_points_alpha")))
-        return plan
+        return self._gap_counts(scene, [plan])[0]  # (skip_gaps auto: the forward's K for this camera)
 
     @staticmethod
     def _shadow_tangent(grid, lookup, tangents: dict) -> ShadowTangent:

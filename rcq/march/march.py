@@ -42,7 +42,7 @@ import mitsuba as mi
 from rcq.march import segments
 from rcq.march.adaptive import F_MAX, step_length
 from rcq.march.intervals import local_ray, local_ray64, point_at
-from rcq.march.skip import Skipper, jump_gaps, occupied_interval, visit_range
+from rcq.march.skip import Skipper, gap_count, jump_gaps, occupied_interval, visit_range
 from rcq.optics.clamp import max_of
 from rcq.optics.opacity import neg_log1m, one_minus_exp_f64, segment_opacity_f64
 from rcq.options import RaycastOptions
@@ -69,6 +69,9 @@ class MarchPlan:
     skipper: Skipper | None = None
     #: the loop's Dr.Jit mode: None (symbolic, one kernel) or "evaluated" (a kernel per step)
     loop_mode: str | None = None
+    #: the K of ``skip_gaps`` the march jumps: the option's, or ``auto``'s choice for the rendered camera
+    #: (:meth:`rcq.march.skip.Skipper.gap_count`, set by the renderer); None: the option's (``auto``: the view-less one)
+    skip_gaps: int | None = None
     #: a gradient's render marks the bricks of the cells its samples lie in (:class:`rcq.march.adjoint.CellMarks`,
     #: review160), or None
     marks: object = None
@@ -270,7 +273,7 @@ def _step(plan: MarchPlan, a, b, t0, t1, active):
         return (dr.opaque(mi.Float, h / opts.samples_per_voxel), dr.opaque(mi.Float, opts.samples_per_voxel / h),
                 None, None)
     *walked, sum_a, sum_b = occupied_interval(plan.skipper, a, b, t0, t1, active, rates=True,
-                                              count=opts.skip_gaps)
+                                              count=gap_count(plan))
     top = dr.opaque(mi.Float, h / opts.samples_per_voxel)
     dt = step_length(sum_a, sum_b, dr.opaque(mi.Float, opts.error_target), dr.opaque(mi.Float, h / F_MAX),
                      top, xp=dr)
@@ -372,7 +375,7 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
         # pre-integrated segments carry their end value: no jumps
         j_lo, j_hi, gap_from, gap_to, active, walker = visit_range(
             plan.skipper, a, b, t0, t1, inv_dt, offset, n, active, reverse=reverse,
-            jump_gap=table_lookup is None, walked=walked, every_gap=plan.skipper.every_gap, count=opts.skip_gaps)
+            jump_gap=table_lookup is None, walked=walked, every_gap=plan.skipper.every_gap, count=gap_count(plan))
         if walker is not None:
             lazy, advance = walker
 

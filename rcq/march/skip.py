@@ -34,9 +34,13 @@ are short, it paid nothing and cost up to 5 % (BENCHMARKS.md, "review151").
 the same rule (a gap's whole segments, :func:`_gap_visits`), measured in
 BENCHMARKS.md (issue 19):
 
-* ``skip_gaps`` K (an option, 1 by default): the walk keeps each ray's K
+* ``skip_gaps`` K (an option, 1 to 8): the walk keeps each ray's K
   longest gaps (:func:`_keep_longest`), the march jumps them by K compares
-  per sample (:func:`jump_gaps`); K = 1 is the longest gap alone.
+  per sample (:func:`jump_gaps`); K = 1 is the longest gap alone. The
+  default, 0 (``auto``, review208), picks K per scene and camera from the
+  block flags on the host (:func:`choose_gap_count`: the estimated time of
+  each K, the gaps the camera's rays cross against the compares they
+  cost), K = 1 where no K saves more than 5 %.
 * :attr:`Skipper.every_gap` (off): every gap, found lazily as Open VKL's
   interval iterators do: the march keeps the next gap in its loop state and,
   on reaching it, walks the blocks on to the one after
@@ -303,6 +307,8 @@ class Skipper:
         self.res = resolution  # (X, Y, Z)
         self.flags = mi.Float(empty.astype(np.float32).ravel())
         self.fraction = float(empty.mean())
+        self.empty = empty  # (BZ, BY, BX) bool, host side: skip_gaps "auto" reads it (gap_count)
+        self._auto_gaps = {}  # camera position (or None) -> skip_gaps auto's K (gap_count)
         #: whether the march skips by the flags (False: the walk only sums ``rates``)
         self.skips = self.fraction > 0.0
         #: per block (a_L, a_1, b_L, b_1) of :func:`rcq.march.adaptive.block_rates`, or None
@@ -330,6 +336,25 @@ class Skipper:
     #: the scaling spheres, the demo, the MNI scan and 40 sparse balls it saved 1 to 9 % of the
     #: samples and cost 3 to 25 % more time (its block lookup at every sample; BENCHMARKS.md).
     per_sample = False
+
+    def gap_count(self, option: int, camera=None, f: float = 2.0) -> int:
+        """The K of ``skip_gaps``: the option's value, or where it is 0 (``auto``) this scene's
+        :func:`choose_gap_count` for the camera at ``camera`` (its position in the unit-cube frame, or None:
+        the view-less estimate) and f samples a voxel, computed on the host (no kernel) and kept for the last
+        few."""
+        if option != 0:
+            return option
+        if not AUTO_GAPS:
+            return 1
+        if camera is not None and all(0.0 <= c <= 1.0 for c in camera):
+            camera = None  # a camera inside the box: its rays fan out every way, the lines of no view
+        origin = None if camera is None else tuple(round(float(c), 4) for c in camera)
+        key = (origin, float(f))
+        if key not in self._auto_gaps:
+            if len(self._auto_gaps) >= 8:
+                self._auto_gaps.pop(next(iter(self._auto_gaps)))
+            self._auto_gaps[key] = choose_gap_count(self.empty, f, origin=origin, k=self.k)
+        return self._auto_gaps[key]
 
     #: jump every empty gap inside the occupied span, each found by a walk over the blocks as the
     #: march reaches it (:func:`gap_walker`), instead of the walk's longest gap alone. Off: it took
@@ -450,6 +475,152 @@ class Skipper:
             return empty, t, index
 
         return step
+
+
+#: ``skip_gaps`` 0 (auto) picks K per scene (:func:`choose_gap_count`); False: auto takes 1, the longest gap alone
+#: (the default before review208)
+AUTO_GAPS = True
+
+#: what each gap slot beyond the first costs (:func:`choose_gap_count`'s model), as a share of a sample's time: its
+#: compare and select per sample (:func:`jump_gaps`), measured on the scaling spheres, whose rays have almost no
+#: interior gap (0.5 to 0.8 % of the samples): K = 8 took 1.04 to 1.24 of K = 1's time on the sample-bound ones
+#: (BENCHMARKS.md, "review208")
+GAP_SLOT_COST = 0.017
+
+#: the same for a step of the block walk (:func:`_keep_longest`'s insertion): K = 8 took 1.01 to 1.07 of K = 1's time
+#: on the walk-bound sphere (empty fraction 1.00, 0.7 M samples and about 10 M walk steps)
+GAP_SLOT_WALK_COST = 0.008
+
+#: a step of the block walk against a sample, in time: the sphere of empty fraction 1.00 took about 8.6 ms besides
+#: its samples' 2.7 ms (4.1 ns a sample from the 0.97 sphere's 3.4 M samples in 22 ms), for about 0.4 x 262 k rays
+#: crossing some 45 blocks each (BENCHMARKS.md, "review208"; a rough figure, and a larger one only makes the choice
+#: more cautious: it dilutes the samples' share of the time)
+WALK_STEP_COST = 0.4
+
+#: skip_gaps auto leaves K = 1 only for an estimated time at most this share of K = 1's: the margin covers the
+#: estimate's own error (its lines are not the camera's rays) and the noise of the measured costs
+GAP_MARGIN = 0.05
+
+#: the directions of :func:`gap_gains`' lines (unit-cube frame): the three axes and the four body diagonals
+_GAIN_DIRECTIONS = ((1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1))
+
+
+def _lines(origin, lines: int, half: float):
+    """:func:`gap_gains`' lines: ``(origins (L, 3), unit directions (L, 3), t0 (L,))``, each line probed from t0 over
+    a length 2 ``half`` (the cube's diagonal): a fan from the camera at ``origin`` through a ``lines`` x ``lines``
+    grid on the plane through the cube's centre across the view, or without a camera, parallel lines along each of
+    :data:`_GAIN_DIRECTIONS` through such a grid."""
+    us = (np.arange(lines) + 0.5) / lines * 2.0 * half - half
+    centre = np.full(3, 0.5)
+    views = [centre - np.asarray(origin, np.float64)] if origin is not None else _GAIN_DIRECTIONS
+    out = []
+    for d in views:
+        d = np.asarray(d, np.float64) / np.linalg.norm(d)
+        e1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(d, e1)
+        target = (centre + us[:, None, None] * e1 + us[None, :, None] * e2).reshape(-1, 3)
+        if origin is None:
+            out.append((target - half * d, np.broadcast_to(d, target.shape), np.zeros(len(target))))
+        else:
+            o = np.broadcast_to(np.asarray(origin, np.float64), target.shape)
+            ray = target - o
+            dist = np.linalg.norm(ray, axis=1)
+            out.append((o, ray / dist[:, None], dist - half))
+    return [np.concatenate(parts) for parts in zip(*out, strict=True)]
+
+
+def gap_gains(empty: np.ndarray, k_max: int = 8, lines: int = 24, origin=None) -> np.ndarray:
+    """``S[K]`` for K = 0 .. k_max (:func:`_gap_probes`' saved probes over its spans)."""
+    saved, spans, _ = _gap_probes(empty, k_max, lines, origin)
+    return saved / spans if spans > 0.0 else saved
+
+
+def _gap_probes(empty: np.ndarray, k_max: int = 8, lines: int = 24, origin=None):
+    """``(saved, spans, inside)``: over the rays below, the probes in each ray's K longest gaps (``saved[K]``,
+    K = 0 .. k_max), in their occupied spans, and inside the cube (where the block walk steps). ``S[K]``
+    (:func:`gap_gains`) for K = 0 .. k_max: the share of the samples inside the rays' occupied spans (from the first
+    non-empty block to the last) that lie in their K longest interior gaps, estimated on the host from the
+    block flags alone (no kernel, a few ms).
+
+    The rays: with ``origin`` (the camera's position in the unit-cube frame, outside the cube), ``lines`` x
+    ``lines`` rays from it through the cube (:func:`_lines`: a pinhole's rays, the frame's corners aside);
+    without, parallel lines along each of the three axes and the four body diagonals (:data:`_GAIN_DIRECTIONS`;
+    a scene whose gaps lie along another direction shows fewer). Each is probed every half block (of the
+    largest block count's side), the probe's block found as :meth:`Skipper.for_ray`'s step finds it
+    (``floor(u res / k)``, clamped). On each ray the run of probes from the first non-empty one to the last is its
+    span; the runs of empty probes inside it are its gaps, sorted longest first; ``S[K]`` is the sum over rays
+    of the K longest gaps' probes over the sum of the spans. With K gaps jumped the march takes about ``1 - S[K]``
+    of the spans' samples (it jumps whole segments only: a gap loses a segment or two at its ends, so this
+    overstates short gaps' gains by about 1 / (8 f) per block)."""
+    nbz, nby, nbx = empty.shape
+    step = 0.5 / float(max(empty.shape))
+    half = 0.5 * np.sqrt(3.0)
+    ts = np.arange(0.0, 2.0 * half + step, step, dtype=np.float32)
+    saved = np.zeros(k_max + 1)
+    o, d, t0 = _lines(origin, lines, half)
+    start = (o + t0[:, None] * d).astype(np.float32)  # where each line's probes begin (float64: a far camera)
+    d = d.astype(np.float32)
+    inside = np.ones((len(start), len(ts)), bool)
+    index = np.zeros(inside.shape, np.int32)
+    for axis, (count, stride) in enumerate(((nbx, 1), (nby, nbx), (nbz, nbx * nby))):
+        u = start[:, axis, None] + ts[None, :] * d[:, axis, None]  # (L, T): the probes' coordinates on the axis
+        inside &= (u >= 0.0) & (u < 1.0)
+        index += np.clip(np.floor(u * np.float32(count)), 0, count - 1).astype(np.int32) * stride
+    full = ~empty.ravel()[index] & inside
+    has = full.any(axis=1)
+    n_inside = float(np.count_nonzero(inside))
+    if not has.any():
+        return saved, 0.0, n_inside
+    full = full[has]
+    n, T = full.shape
+    first = np.argmax(full, axis=1)
+    last = T - 1 - np.argmax(full[:, ::-1], axis=1)
+    pos = np.arange(T)[None, :]
+    gap = ~full & (pos > first[:, None]) & (pos < last[:, None])
+    starts = gap & ~np.concatenate([np.zeros((n, 1), bool), gap[:, :-1]], axis=1)
+    run = np.cumsum(starts, axis=1) - 1
+    R = int(run.max()) + 1 if gap.any() else 1  # the most gaps a line has
+    line = np.broadcast_to(np.arange(n)[:, None], gap.shape)
+    lengths = np.bincount((line * R + run)[gap], minlength=n * R).reshape(n, R)
+    longest = -np.sort(-lengths, axis=1)[:, :k_max]
+    saved[1:1 + longest.shape[1]] = np.cumsum(longest, axis=1).sum(axis=0)
+    saved[1:] = np.maximum.accumulate(saved[1:])  # (fewer than k_max probes a line: the rest as its last)
+    return saved, float(np.sum(last - first + 1)), n_inside
+
+
+def choose_gap_count(empty: np.ndarray, f: float = 2.0, k_max: int = 8, origin=None, k: int = BLOCK) -> int:
+    r"""``skip_gaps`` auto: the K of 1 .. k_max whose estimated time is least, K = 1 (the longest gap alone,
+    the kernel of the default before) unless that saves more than :data:`GAP_MARGIN`.
+
+    The time's model, in units of one sample's: the block walk's steps W (one a block; :func:`_gap_probes`
+    probes every half block, so W is half its probes inside the cube) at :data:`WALK_STEP_COST` each, and the
+    samples :math:`N_K` of the spans less their K longest gaps (a probe is k/2 voxels, k f / 2 samples at f
+    samples a voxel), each slot past the first costing :data:`GAP_SLOT_WALK_COST` a step and
+    :data:`GAP_SLOT_COST` a sample:
+
+    .. math:: \text{time}_K = c_W W (1 + c_w (K - 1)) + N_K (1 + c_s (K - 1)).
+
+    Leading and trailing empty space, which every K drops alike, is in neither term. The rays' pixels' own cost
+    (camera rays, the film) is left out, which only overstates the gain's share: the margin covers it."""
+    ratio = gap_times(empty, f, k_max, origin, k)
+    best = int(np.argmin(ratio))
+    return best + 1 if ratio[best] < 1.0 - GAP_MARGIN else 1
+
+
+def gap_times(empty: np.ndarray, f: float = 2.0, k_max: int = 8, origin=None, k: int = BLOCK) -> list:
+    """:func:`choose_gap_count`'s estimated times for K = 1 .. k_max, as ratios to K = 1's (all 1 for rays
+    without a non-empty block)."""
+    saved, spans, inside = _gap_probes(empty, k_max, origin=origin)
+    if spans == 0.0:
+        return [1.0] * k_max
+    per_probe = 0.5 * k * f
+
+    def time(K):
+        walk = WALK_STEP_COST * 0.5 * inside * (1.0 + GAP_SLOT_WALK_COST * (K - 1))
+        return walk + (spans - saved[K]) * per_probe * (1.0 + GAP_SLOT_COST * (K - 1))
+
+    return [time(K) / time(1) for K in range(1, k_max + 1)]
 
 
 def empty_distance(empty: np.ndarray) -> np.ndarray:
@@ -696,6 +867,14 @@ def _keep_longest(starts, ends, closes, run_start, t):
         new_s.append(s)
         new_e.append(e)
     return tuple(new_s), tuple(new_e)
+
+
+def gap_count(plan) -> int:
+    """The K of ``skip_gaps`` for a march plan with a skipper (:class:`rcq.march.march.MarchPlan`): the plan's own
+    (the renderer's choice for its camera), else :meth:`Skipper.gap_count` of the option."""
+    if plan.skip_gaps is not None:
+        return plan.skip_gaps
+    return plan.skipper.gap_count(plan.opts.skip_gaps, f=plan.opts.samples_per_voxel)
 
 
 def jump_gaps(i, gap_from, gap_to):

@@ -144,7 +144,8 @@ def test_per_sample_jumps_change_no_bit_and_skip_every_gap(rng, monkeypatch, opt
     scene = mi.load_dict(grid_scene(data, sensor=sensor, env=[1, 1, 1], integrator={
         "type": "raycast", "tf": "linear", "tf_points": "0 0 0 0 0; 0.1 0.2 0.4 0.9 0.05; 1 1 0.8 0.3 0.3",
         "termination": 0.0}))
-    scene.integrator().set_options(**options)
+    # the walk's longest gap alone (skip_gaps 1; the default, auto, takes both gaps here: review208)
+    scene.integrator().set_options(**options, skip_gaps=1)
     out = {}
     for name, skip, per_sample in (("off", False, False), ("walk", True, False), ("every", True, True)):
         monkeypatch.setattr(Skipper, "per_sample", per_sample)
