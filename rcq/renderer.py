@@ -1406,6 +1406,8 @@ class VolumeRenderer:
         sensors, the view-less estimate); ``last_skip_gaps`` notes the first plan's."""
         self.last_skip_gaps = None
         if self.options.skip_gaps != 0:
+            for p in plans:
+                p.skip_gaps = None  # the option's own (a plan is not kept with another's choice)
             return plans
         sensor = self._sensor(scene)
         pos = None

@@ -205,3 +205,44 @@ def test_skip_gaps_zero_is_auto_and_the_default():
     assert RaycastOptions(skip_gaps=0).skip_gaps == 0 and RaycastOptions(skip_gaps=8).skip_gaps == 8
     with pytest.raises(OptionError, match=r"'skip_gaps' must be 0 \(auto\) or an integer from 1 to 8"):
         RaycastOptions(skip_gaps=9)
+
+
+def test_the_gradient_with_the_gaps_auto_keeps(rng):
+    # The gradient's plan takes auto's K for the scene's camera too (renderer.gradient_plan), its primal and replay
+    # jump the same gaps: the gradient of the TF's opacities equals the one without skipping, bit for bit ray by
+    # ray (one ray a render: its contributions added in the same order), within RTOL over 64 rays.
+    from tests import test_gradients_skip
+    from tests.march import test_every_gap
+
+    key = "integrator.tf_points_alpha"
+    data = test_every_gap._slabs(np.random.default_rng(7))
+    grads, kept = {}, []
+    for name, skipping in (("off", False), ("auto", True)):
+        scene = test_every_gap._scene(data, {"type": "raycast", "termination": 0.0, "tf": "linear",
+                                             "tf_points": test_every_gap.TF})
+        grads[name] = []
+        for n, seed in ((1, 1), (1, 2), (64, 3)):
+            g, plan = test_gradients_skip._gradient(scene, key, skipping, n=n, seed=seed)
+            grads[name].append(g)
+            if skipping:
+                kept.append(plan.skip_gaps)
+    assert kept == [2, 2, 2]  # the slabs' two gaps, both kept
+    assert np.abs(grads["off"][2]).max() > 1e-4
+    for one_off, one_auto in zip(grads["off"][:2], grads["auto"][:2], strict=True):
+        assert np.array_equal(one_off, one_auto)
+    scale = np.abs(grads["off"][2]).max()
+    assert np.abs(grads["off"][2] - grads["auto"][2]).max() <= test_gradients_skip.RTOL * scale
+
+
+@pytest.mark.parametrize("options", [{}, {"compositing": "back_to_front", "jitter": True}])
+def test_the_summed_jump_is_the_chained_one(rng, monkeypatch, options):
+    # skip.JUMP_SUM (a trial, off): the K compares side by side and the one jump taken summed, against the chain of
+    # K selects: the same counter, so the same image and samples
+    scene = mi.load_dict(grid_scene(_slabs(rng), sensor=_sensor("perspective"), env=[0.2, 0.2, 0.2], integrator={
+        "type": "raycast", "tf": "linear", "tf_points": TF, "termination": 0.0, **options}))
+    out = []
+    for summed in (False, True):
+        monkeypatch.setattr(skip, "JUMP_SUM", summed)
+        out.append(_render(scene, skip_gaps=4))
+    _, n_one = _render(scene, skip_gaps=1)
+    assert np.array_equal(out[0][0], out[1][0]) and out[0][1] == out[1][1] < 0.9 * n_one

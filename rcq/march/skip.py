@@ -482,13 +482,13 @@ class Skipper:
 AUTO_GAPS = True
 
 #: what each gap slot beyond the first costs (:func:`choose_gap_count`'s model), as a share of a sample's time: its
-#: compare and select per sample (:func:`jump_gaps`), measured on the scaling spheres, whose rays have almost no
-#: interior gap (0.5 to 0.8 % of the samples): K = 8 took 1.04 to 1.24 of K = 1's time on the sample-bound ones
-#: (BENCHMARKS.md, "review208")
+#: compare and select per sample (:func:`jump_gaps`), from the scaling spheres, whose rays have almost no interior
+#: gap (0.5 to 0.8 % of the samples): K = 8 took 1.04 to 1.28 of K = 1's time (median; four runs on a loaded machine)
+#: on the sample-bound ones (BENCHMARKS.md, "review208")
 GAP_SLOT_COST = 0.017
 
-#: the same for a step of the block walk (:func:`_keep_longest`'s insertion): K = 8 took 1.01 to 1.07 of K = 1's time
-#: on the walk-bound sphere (empty fraction 1.00, 0.7 M samples and about 10 M walk steps)
+#: the same for a step of the block walk (:func:`_keep_longest`'s insertion): K = 8 took about 1.06 of K = 1's time
+#: (0.96 to 1.21 by run: noise) on the walk-bound sphere (empty fraction 1.00, 0.7 M samples, some 10 M walk steps)
 GAP_SLOT_WALK_COST = 0.008
 
 #: a step of the block walk against a sample, in time: the sphere of empty fraction 1.00 took about 8.6 ms besides
@@ -882,10 +882,22 @@ def jump_gaps(i, gap_from, gap_to):
     K (the ``skip_gaps`` option); a jump never lands on another gap's start (a non-empty block lies
     between two gaps, so the next one's first segment is at least one past the last one's end)."""
     if isinstance(gap_from, tuple):
+        if JUMP_SUM:
+            # at most one gap starts at i, and i + (g_to - g_from) is exact (integers below 2^24): the K compares
+            # of the same i side by side, their jumps summed pairwise
+            steps = [dr.select(i == g_from, g_to - g_from, 0.0) for g_from, g_to in zip(gap_from, gap_to, strict=True)]
+            while len(steps) > 1:
+                steps = [steps[j] + steps[j + 1] if j + 1 < len(steps) else steps[j] for j in range(0, len(steps), 2)]
+            return i + steps[0]
         for g_from, g_to in zip(gap_from, gap_to, strict=True):
             i = dr.select(i == g_from, g_to, i)
         return i
     return dr.select(i == gap_from, gap_to, i)
+
+
+#: (review208, trial) :func:`jump_gaps` for K > 1 as K independent compares and a sum of the one jump taken, a
+#: shorter chain from the counter to the next one; False: K selects in a chain, each on the last's result
+JUMP_SUM = False
 
 
 def visit_range(skipper: Skipper, a, b, t0, t1, inv_dt, offset, n, active, *, reverse: bool, jump_gap: bool,

@@ -253,7 +253,7 @@ def test_gradients_with_three_gaps_kept(case):
         ({**integrator, "skip_gaps": 3}, light, key))
 
 
-@pytest.mark.parametrize("bad", [0, 9, -1, "two", 1.5])
+@pytest.mark.parametrize("bad", [9, -1, "two", 1.5])  # (0 is auto since review208: tests/test_review208.py)
 def test_skip_gaps_refuses_what_it_cannot_keep(bad):
     from rcq.errors import OptionError
     from rcq.options import RaycastOptions
