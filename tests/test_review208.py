@@ -246,3 +246,17 @@ def test_the_summed_jump_is_the_chained_one(rng, monkeypatch, options):
         out.append(_render(scene, skip_gaps=4))
     _, n_one = _render(scene, skip_gaps=1)
     assert np.array_equal(out[0][0], out[1][0]) and out[0][1] == out[1][1] < 0.9 * n_one
+
+
+@pytest.mark.parametrize("name", ["demo", "iso", "layers", "mni", "selfocc"])
+def test_the_bundled_scenes_keep_the_kernel_of_before(name):
+    # Their rays cross little interior empty space besides the longest gap (MNI: 1.1 % of the samples at K = 2): auto
+    # keeps K = 1 there, the kernel and the samples of the default before (BENCHMARKS.md, "review208")
+    import rcq.scenes
+    from rcq.io.scene import load_scene
+
+    scene = load_scene(rcq.scenes.path(f"{name}.xml"), res="32", spp="1")
+    r = scene.integrator().renderer
+    plans = r.plans(scene)
+    assert any(p.skipper is not None for p in plans)
+    assert r.last_skip_gaps == 1
