@@ -770,6 +770,11 @@ _TF_CHECKED = None
 #: gradient waited there for the forward render's march before tracing its replay (the code before review192)
 TF_CHECK_KEPT = True
 
+#: (review207) a tiled march (:meth:`VolumeRenderer._march_tiled`) evaluates the per-ray sample counts only where
+#: :attr:`VolumeRenderer.count_samples` asks for them, so that a user's render has no counter in its march loop (a
+#: float of loop state and an add a sample); False: always, the code before (review194)
+TILED_COUNT_ASKED = True
+
 
 def _check_tf_arrays(opts, inputs: dict) -> None:
     """OptionError where an asked TF array (or Phong coefficient) does not hold the TF (the coefficient) the
@@ -2263,7 +2268,8 @@ class VolumeRenderer:
         tiles = (self._lane_order(scene, ray, plan) if lift is None and intervals is None and replay is None
                  and keep is None else None)
         if tiles is not None:
-            C, T, steps = self._march_tiled(tiles, plan, ray, active, bg, jitter, outside)
+            C, T, steps = self._march_tiled(tiles, plan, ray, active, bg, jitter, outside,
+                                            count=self.count_samples or not TILED_COUNT_ASKED)
             return C, T, L_env, steps
         C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
                             intervals=intervals, replay=replay, keep=keep, outside=outside, lift=lift)
@@ -2300,11 +2306,14 @@ class VolumeRenderer:
         return held[1], held[2]
 
     @staticmethod
-    def _march_tiled(tiles, plan: MarchPlan, ray, active, bg, jitter, outside: bool):
+    def _march_tiled(tiles, plan: MarchPlan, ray, active, bg, jitter, outside: bool, count: bool = True):
         """:func:`rcq.march.march.march` of the box test with the rays' lanes in ``tiles`` (``(perm, inverse)``,
         :meth:`_lane_order`): the rays and their per-ray inputs evaluated in one kernel, gathered by ``perm``,
         marched in a kernel of their own, the results gathered back by ``inverse`` (read by the splat's kernel).
-        Each ray's march reads no other lane, so each pixel gets the bits it gets in Mitsuba's order."""
+        Each ray's march reads no other lane, so each pixel gets the bits it gets in Mitsuba's order. ``count``:
+        the per-ray sample counts are evaluated with the image (:attr:`count_samples`); else the march's kernel
+        leaves them out and the returned counts are None (review207: the counter is loop state that no user's
+        render reads)."""
         perm, inverse = tiles
         per_ray = [v for v in (ray.o, ray.d, ray.maxt, active, bg, jitter) if v is not None and dr.width(v) > 1]
         dr.eval(*per_ray)  # one kernel (gathered one by one, each would be a kernel of the camera's own)
@@ -2314,6 +2323,8 @@ class VolumeRenderer:
 
         out = march(plan, take(ray.o, perm), take(ray.d, perm), take(ray.maxt, perm), take(active, perm),
                     background=take(bg, perm), jitter=take(jitter, perm), outside=outside)
+        if not count:
+            out = (*out[:2], None)
         dr.eval(*[v for v in out if v is not None])
         return tuple(take(v, inverse) for v in out)
 

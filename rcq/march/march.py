@@ -304,6 +304,12 @@ MARK_AHEAD = True
 #: the bricks where a sample had an opacity; False: every sample's brick (the code before)
 MARK_OPACITY = True
 
+#: (review207) a march whose visit counter steps by one but for one gap's jump (no lazy walk, no per-sample jumps,
+#: at most one gap) counts its samples after the loop from where the counter stopped (:func:`_visits`) instead of
+#: carrying a count (a float of loop state and an add a sample); the same counts. False: the count carried (the
+#: code before)
+COUNT_FROM_VISITS = True
+
 #: read each segment's value one iteration ahead where the classification allows (tests switch it off)
 READ_AHEAD = True
 #: the pre-integrated replay adds the front value's own lookup (its derivative, of value 0) to the carried value
@@ -412,6 +418,10 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     i = (n - j_hi) if reverse else mi.Float(j_lo)
     i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
+    # COUNT_FROM_VISITS: where the counter steps by one a visit but for one gap's jump, the visits are counted
+    # after the loop from where the counter stopped (no counter in the loop)
+    counted = COUNT_FROM_VISITS and lazy is None and jump is None and not isinstance(gap_from, tuple)
+    i_start = i
     v_ahead = mi.Float(0.0)
     len_ahead = mi.Float(0.0)
     # The marks (a gradient's render, CellMarks) of the points read ahead, where the march reads ahead: each visit's
@@ -476,7 +486,8 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
             acc = replay_step(acc, tau, color, after)
         else:
             acc = comp.step(acc, tau, color, alpha=sample_alpha(alpha, j, length, tau) if comp.uses_alpha else None)
-        taken += 1.0
+        if dr.hint(not counted, mode="scalar"):
+            taken += 1.0
         if ahead:
             i = i_next
         else:
@@ -484,7 +495,21 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
         active &= i < i_end
         if stop:
             active &= comp.alive(acc)
+    if counted:
+        taken = _visits(i_start, i, gap_from, gap_to)
     return acc, taken
+
+
+def _visits(i_start, i, gap_from, gap_to):
+    r"""The visits of a march whose counter went from ``i_start`` to ``i`` by one a visit, but for the jump of
+    one gap (:func:`rcq.march.skip.jump_gaps`: a counter that reaches ``gap_from`` goes on from ``gap_to``;
+    None: no jump). The counter passed ``gap_from`` (and so jumped) where it started before it and stopped
+    beyond it: a counter that jumps never equals ``gap_from``, so stopping there means it never got past.
+    The counts are integers below :math:`2^{24}`, exact in float32: the counter's bits (review207)."""
+    visits = i - i_start
+    if gap_from is None:
+        return visits
+    return visits - dr.select((gap_from > i_start) & (i > gap_from), gap_to - gap_from, 0.0)
 
 
 def _segment(lookup, classify, source, table_lookup, a, b, o, d, V, s, e, length, t_mid, v_carried, reverse,

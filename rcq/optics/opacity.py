@@ -77,6 +77,29 @@ def log_normal(x):
     return dr.fma(e, 0.693359375, r)
 
 
+def exp_nonpositive(x):
+    r"""``dr.exp(x)`` for float32 :math:`x \le 88` (a transmittance's :math:`e^{-\tau}`, :math:`\tau \ge 0`), bit
+    for bit: Dr.Jit 1.5's own Cephes exponential (``include/drjit/math.h``: :math:`n = \lfloor x/\ln 2 + 1/2
+    \rfloor`, the two-part :math:`\ln 2`, Estrin's scheme of its six coefficients, ``ldexp``), the same operations
+    in the same order, without its overflow case (:math:`x > 88.376`: inf), which no such x takes; x below
+    :math:`-88.376` (and -inf) still gives 0, NaN gives NaN. 2 fewer instructions per call in the march's loop
+    (review207). On the GPU backends ``dr.exp`` itself is returned (the hardware's ``ex2``, no special cases to
+    leave out), as :func:`log_normal` does."""
+    F = type(x)
+    if dr.backend_v(F) != dr.JitBackend.LLVM:
+        return dr.exp(x)
+    n = dr.floor(dr.fma(1.44269504088896340736, x, 0.5))
+    y = dr.fma(n, -0.693359375, x)
+    y = dr.fma(n, 2.12194440e-4, y)
+    y2 = dr.square(y)
+    r = [dr.fma(y, 1.6666665459e-1, 5.0000001201e-1), dr.fma(y, 8.3334519073e-3, 4.1665795894e-2),
+         dr.fma(y, 1.9875691500e-4, 1.3981999507e-3)]
+    z = dr.fma(dr.square(y2), r[2], dr.fma(y2, r[1], r[0]))
+    z = dr.fma(z, y2, y + 1.0)
+    scale = dr.reinterpret_array(F, (dr.int32_array_t(F)(n) + 0x7F) << 23)
+    return dr.select(x < -88.3762588501, 0.0, z * scale)
+
+
 def neg_log1m(a, clipped: bool = False):
     r"""Optical depth of an opacity: :math:`-\ln(1-a)` for a in [0, 1].
 

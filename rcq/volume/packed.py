@@ -59,6 +59,13 @@ from rcq.volume.lookup import PAD, DataLookup, _stencil_gradient, clamped_cell, 
 BRICK = 8
 _SHIFT = BRICK.bit_length() - 1
 
+#: (review207) each brick stored with an apron: the (BRICK + 1)^3 voxels its BRICK^3 cells' corners reach, so that
+#: a cell's eight corners lie in one stored brick at the constant offsets 0, 1, E, E + 1, E^2, ... (E = BRICK + 1)
+#: from its lower corner, and the clamped trilinear lookup takes each axis's brick term once (not again for
+#: x0 + 1); the same values, so the same bits, in (9/8)^3 = 1.42 times the memory. False: bricks of BRICK^3 voxels
+#: (the code before)
+APRON = True
+
 
 def half_to_float(w, high: bool, signed: bool = True):
     """The half in the low (``high`` False) or high 16 bits of the UInt32 ``w``, as an exact float32
@@ -82,6 +89,8 @@ class PackedLookup(DataLookup):
 
     #: the march may read its values one iteration ahead (rcq.march.march.READ_AHEAD)
     read_ahead = True
+    #: the stored bricks' edge: BRICK, or BRICK + 1 with :data:`APRON` (set by :meth:`_store_rows`)
+    stored_edge = BRICK
 
     def cell(self, p):
         raise NotImplementedError("PackedLookup has no row-by-row cell index: the replay by cells needs "
@@ -95,9 +104,10 @@ class PackedLookup(DataLookup):
             raise OptionError(f"PackedLookup reads the trilinear filter only (got filter {self.filter!r}); "
                               "use DataLookup")
         nb = [-(-s // BRICK) for s in shape]
-        if BRICK**3 * nb[0] * nb[1] * nb[2] >= 2**32:
+        E = BRICK + 1 if APRON else BRICK
+        if E**3 * nb[0] * nb[1] * nb[2] >= 2**32:
             raise OptionError(f"a {shape[2] - 2 * PAD}x{shape[1] - 2 * PAD}x{shape[0] - 2 * PAD} grid in "
-                              f"{BRICK}^3 bricks has more voxels than 32-bit indices reach; crop or downsample it")
+                              f"{E}^3 bricks has more voxels than 32-bit indices reach; crop or downsample it")
 
     def _store(self, padded) -> None:
         self._check_layout(padded.shape)  # before the rows go to the device
@@ -105,11 +115,13 @@ class PackedLookup(DataLookup):
 
     def _store_rows(self, rows, shape, itemsize: int) -> None:
         B = BRICK
+        E = self.stored_edge = B + 1 if APRON else B
         # shape: (Z + 2 PAD, Y + 2 PAD, X + 2 PAD)
         nb = [-(-s // B) for s in shape]
         self.bricks = (nb[2], nb[1], nb[0])
-        #: per axis (x, y, z): the index step from one brick to the next
-        self.brick_strides = (B**3, B**3 * nb[2], B**3 * nb[2] * nb[1])
+        #: per axis (x, y, z): the index step from one brick to the next, and from one voxel to the next in a brick
+        self.brick_strides = (E**3, E**3 * nb[2], E**3 * nb[2] * nb[1])
+        self.local_strides = (1, E, E * E)
         # The rows go to the device as DataLookup stores them (8- and 16-bit values in the
         # 32-bit words that hold them), and one kernel reorders them into bricks there (on the
         # host, a transposed copy would be a second host copy and single-threaded). Beyond the
@@ -117,15 +129,16 @@ class PackedLookup(DataLookup):
         per_word = 4 // itemsize
         bits = 32 // per_word
         Zp, Yp, Xp = shape
-        w = dr.arange(mi.UInt32, B**3 * nb[0] * nb[1] * nb[2] // per_word)
+        w = dr.arange(mi.UInt32, -(-E**3 * nb[0] * nb[1] * nb[2] // per_word))
         out = None
         for k in range(per_word):
             j = w * per_word + k  # the element's place in brick order
-            b = j >> (3 * _SHIFT)
+            b, r = j // E**3, j % E**3
             bx, by, bz = b % nb[2], (b // nb[2]) % nb[1], b // (nb[2] * nb[1])
-            x = dr.minimum(bx * B + (j & (B - 1)), Xp - 1)
-            y = dr.minimum(by * B + ((j >> _SHIFT) & (B - 1)), Yp - 1)
-            z = dr.minimum(bz * B + ((j >> (2 * _SHIFT)) & (B - 1)), Zp - 1)
+            # (with the apron, local coordinate B is the next brick's first voxel: its cells' upper corners)
+            x = dr.minimum(bx * B + r % E, Xp - 1)
+            y = dr.minimum(by * B + (r // E) % E, Yp - 1)
+            z = dr.minimum(bz * B + r // (E * E), Zp - 1)
             i = (z * Yp + y) * Xp + x  # its place in the rows
             if per_word == 1:
                 out = dr.gather(mi.Float, rows, i)
@@ -148,6 +161,8 @@ class PackedLookup(DataLookup):
     def _term(self, X, axis: int):
         """The part of a voxel's index that its padded coordinate X along ``axis`` gives."""
         local = X & (BRICK - 1)
+        if self.stored_edge != BRICK:  # (every voxel also sits in its own brick, at local coordinates 0 .. B - 1)
+            return (X >> _SHIFT) * self.brick_strides[axis] + (local * self.local_strides[axis] if axis else local)
         return (X >> _SHIFT) * self.brick_strides[axis] + (local << (_SHIFT * axis) if axis else local)
 
     def _coords(self, p, axis: int, offsets):
@@ -176,6 +191,19 @@ class PackedLookup(DataLookup):
     def _voxels(self, p, offsets):
         """``(at, w)``: ``at(ix, iy, iz)`` reads the voxel at those offsets (each in ``offsets``) from
         the cell's corner; w the weights."""
+        if self.stored_edge != BRICK and self.wrap == "clamp" and tuple(offsets) == (0, 1):
+            # the apron: the cell's corners in one stored brick, at constant offsets from its lower corner's index
+            w, base = [], None
+            for axis in range(3):
+                wa, X = self._coords(p, axis, (0,))
+                w.append(wa)
+                t = self._term(X[0], axis)
+                base = t if base is None else base + t
+            S = self.local_strides
+            def at(ix, iy, iz):
+                off = ix * S[0] + iy * S[1] + iz * S[2]
+                return self._fetch(base + off if off else base)
+            return at, w
         w, terms = [], []
         for axis in range(3):
             wa, X = self._coords(p, axis, offsets)

@@ -61,7 +61,7 @@ import mitsuba as mi
 import numpy as np
 
 from rcq.optics.clamp import min_of
-from rcq.optics.opacity import EXPM1_SWITCH, TAU_MAX, one_minus_exp, one_minus_exp_series
+from rcq.optics.opacity import EXPM1_SWITCH, TAU_MAX, exp_nonpositive, one_minus_exp, one_minus_exp_series
 
 
 def kahan_add(s, err, x, zero=None):
@@ -77,7 +77,21 @@ def kahan_add(s, err, x, zero=None):
     t = s + y
     if zero is None:
         zero = x == 0.0
+    if GUARD_NONZERO:  # (the same selects, the mask the other way round)
+        some = ~zero
+        return dr.select(some, t, s), dr.select(some, (t - s) - y, err)
     return dr.select(zero, s, t), dr.select(zero, err, (t - s) - y)
+
+
+#: (review207) :func:`kahan_add`'s guard selects the new sum where x is not 0 (``select(~zero, t, s)``), the
+#: polarity of the loop's own mask (``select(active, new, old)``), so that LLVM folds the two into one masked
+#: operation: the same bits, 23 fewer instructions a sample in the throughput loop (419 -> 396). False: the old
+#: sum where x is 0 (``select(zero, s, t)``, the code before), which LLVM kept as two blends per sum
+GUARD_NONZERO = True
+
+#: (review207) the transmittance :math:`e^{-\tau}` by :func:`rcq.optics.opacity.exp_nonpositive`: ``dr.exp``'s bits
+#: for :math:`\tau \ge 0` without its overflow case; False: ``dr.exp`` (the code before)
+EXP_NONPOSITIVE = True
 
 
 @dataclass
@@ -121,7 +135,8 @@ def ftb_step(state: FrontToBack, tau_k, color_k=None) -> FrontToBack:
     empty = tau_k == 0.0
     tau, tau_err = kahan_add(state.tau, state.tau_err, tau_k, empty)
     # an empty sample leaves tau, so T, as they were: dr.exp(-tau) of the same bits
-    T = None if state.T is None else dr.exp(-tau)
+    # (tau >= 0: a sum of depths in [0, TAU_MAX]; exp_nonpositive is dr.exp's bits there)
+    T = None if state.T is None else (exp_nonpositive if EXP_NONPOSITIVE else dr.exp)(-tau)
     if color_k is None:  # (several volumes: an absorbing one in a state with colour keeps T up to date)
         return FrontToBack(tau, tau_err, state.C, state.C_err, T)
     C, C_err = kahan_add(state.C, state.C_err, ftb_weight(state.T, T, tau_k) * color_k, empty)
