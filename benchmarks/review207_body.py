@@ -1,19 +1,21 @@
 """The throughput frame's march loop with one cut at a time (review207, issue 19): counted and timed.
 
 The throughput scene (256^3, f = 2, post, unshaded, ``throughput.py``'s), each version its own cached kernel,
+timed as ``throughput.py`` times it (``count_samples`` off, as a user renders; the counts from an untimed frame),
 alternated frame by frame in one process (each round starts with the next version), paired medians of the
 frame's time and of the march kernel's own (Dr.Jit's kernel history) over ``before``'s; ``same`` is ``now``
 again (A/A). Each version's image is compared with ``before``'s bit for bit. ``--dump DIR`` writes each version's
 march kernel IR there, to be counted by ``kernel_asm.py`` (LLVM 19 -O3, the march's loop).
 
 * ``before``: every review207 switch off (the code before);
-* ``now``: every switch on; ``same``: ``now`` again;
+* ``now``: the switches as the code ships them (all but ``apron``); ``same``: ``now`` again; ``all``: every switch on;
 * ``apron``: only :data:`rcq.volume.packed.APRON` (bricks stored with their cells' far corners);
 * ``count``: only :data:`rcq.march.march.COUNT_FROM_VISITS` (the samples counted after the loop);
 * ``guard``: only :data:`rcq.optics.composite.floating.GUARD_NONZERO` (the compensated sums' guard in the loop
   mask's polarity);
 * ``exp``: only :data:`rcq.optics.composite.floating.EXP_NONPOSITIVE` (the exponential without its overflow case);
-* ``all_but_X``: every switch but X.
+* ``tiled``: only :data:`rcq.renderer.TILED_COUNT_ASKED` (the tiled march evaluates the counts only where asked);
+* ``all_but_X``: every switch but X (``all_but_apron`` is ``now``); ``on_X_Y``: only X and Y.
 
     python review207_body.py [--rounds 11] [--res 512] [--versions before now same ...] [--dump DIR] [--json out.json]
 """
@@ -30,8 +32,15 @@ from common import BENCH_TF, add_variant, git_rev, machine, save_json, sphere_de
 #: each switch (module, name) and its value in ``now``
 SWITCHES = {"apron": ("rcq.volume.packed", "APRON"), "count": ("rcq.march.march", "COUNT_FROM_VISITS"),
             "guard": ("rcq.optics.composite.floating", "GUARD_NONZERO"),
-            "exp": ("rcq.optics.composite.floating", "EXP_NONPOSITIVE")}
-VERSIONS = ["before", "now", "same", *SWITCHES, *(f"all_but_{k}" for k in SWITCHES)]
+            "exp": ("rcq.optics.composite.floating", "EXP_NONPOSITIVE"),
+            "tiled": ("rcq.renderer", "TILED_COUNT_ASKED")}
+VERSIONS = ["before", "now", "same", "all", *SWITCHES, *(f"all_but_{k}" for k in SWITCHES)]
+
+
+def _defaults():
+    """The switches that are on as the code ships (``now``)."""
+    import importlib
+    return {key for key, (mod, name) in SWITCHES.items() if getattr(importlib.import_module(mod), name)}
 
 
 def _switches(on):
@@ -51,8 +60,11 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=512)
     ap.add_argument("--f", type=float, default=2.0)
     ap.add_argument("--rounds", type=int, default=11)
-    ap.add_argument("--versions", nargs="+", default=VERSIONS, choices=VERSIONS)
+    ap.add_argument("--versions", nargs="+", default=VERSIONS,
+                    help=f"of {', '.join(VERSIONS)}, or on_X_Y... (only switches X, Y, ... on)")
     ap.add_argument("--dump", default=None, help="write each version's march kernel IR here")
+    ap.add_argument("--count", action="store_true",
+                    help="time with count_samples on (the counter in the loop, as review177_loop.py times it)")
     ap.add_argument("--json", default=None)
     add_variant(ap)
     args = ap.parse_args(argv)
@@ -69,10 +81,14 @@ def main(argv=None) -> int:
              "order": "post", "interpolation": "trilinear", "shading": "none"}
     scene = mi.load_dict(volume_scene(data, res=args.res, integrator=integ))
     renderer = scene.integrator().renderer
-    renderer.count_samples = True
     versions = list(dict.fromkeys(["before", *args.versions]))
-    ons = {v: (set(SWITCHES) if v in ("now", "same") else set() if v == "before"
-               else set(SWITCHES) - {v[8:]} if v.startswith("all_but_") else {v}) for v in versions}
+    shipped = _defaults()
+    ons = {v: (shipped if v in ("now", "same") else set(SWITCHES) if v == "all" else set() if v == "before"
+               else set(SWITCHES) - {v[8:]} if v.startswith("all_but_")
+               else set(v[3:].split("_")) - {"b16"} if v.startswith("on_") else {v}) for v in versions}
+    bad = [v for v in versions if not ons[v] <= set(SWITCHES)]
+    if bad:
+        ap.error(f"--versions {bad}: no such switch (the switches: {', '.join(SWITCHES)})")
 
     def frame():
         img = mi.render(scene, spp=1)
@@ -80,17 +96,35 @@ def main(argv=None) -> int:
         dr.sync_thread()
         return img
 
+    import rcq.volume.packed as packed
+
+    @contextlib.contextmanager
+    def bricks(v):  # a probe_b16 version: 16^3 bricks (17^3 stored with the apron)
+        edge = 16 if "b16" in v else packed.BRICK
+        old = packed.BRICK, packed._SHIFT
+        packed.BRICK, packed._SHIFT = edge, edge.bit_length() - 1
+        try:
+            yield
+        finally:
+            packed.BRICK, packed._SHIFT = old
+
     frame()  # the grid stored, the renderer's set-up done
     grid = renderer._grid
     lookups = {}  # each version's lookup, made with its switches (the layout is the lookup's)
     for v in versions:
-        with _switches(ons[v]):
+        with _switches(ons[v]), bricks(v):
             lk = type(grid.lookup)(np.asarray(grid.data, dtype=np.float32), "float32", wrap=grid.wrap,
                                    filter=grid.filter)
         lookups[v] = lk
 
     @contextlib.contextmanager
     def version(v):
+        with bricks(v):
+            with _version(v):
+                yield
+
+    @contextlib.contextmanager
+    def _version(v):
         old = grid.lookup
         grid.lookup = lookups[v]
         with _switches(ons[v]):
@@ -113,10 +147,12 @@ def main(argv=None) -> int:
     images, samples, counts = {}, {}, {}
     for v in versions:
         with version(v):
-            renderer.last_steps = None
+            renderer.count_samples, renderer.last_steps = True, None
             images[v] = np.array(frame())
             counts[v] = np.array(renderer.last_steps)
             samples[v] = float(counts[v].sum())
+            # (timed and dumped as a user renders, as throughput.py times it; --count: with the counter)
+            renderer.count_samples = args.count
             if args.dump:
                 grab(f"{args.dump}/{v}.ll")
     t = {v: [] for v in versions}
@@ -138,6 +174,7 @@ def main(argv=None) -> int:
     load = open("/proc/loadavg").read().split()[:3]
     result = {"benchmark": "review207_body", "date": time.strftime("%Y-%m-%d %H:%M"), "machine": machine(),
               "commit": git_rev(), "variant": args.variant, "res": args.res, "rounds": args.rounds, "load": load,
+              "count_samples_timed": args.count,
               "samples": samples, "times_s": t, "kernel_times_s": kt,
               "msamples_per_s": {v: samples[v] / statistics.median(t[v]) / 1e6 for v in versions},
               "time_over_before": {v: paired(v, "before", t) for v in versions},

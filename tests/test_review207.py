@@ -8,7 +8,8 @@ image and the same per-ray sample counts bit for bit:
   the old sum where the sample is empty, ``select(zero, s, t)``; Dr.Jit's loop then selects
   ``select(active, new, old)``. With the guard written the loop mask's way round, ``select(~zero, t, s)``, LLVM
   folds the two into one masked operation per sum: 419 -> 396.
-* ``rcq.volume.packed.APRON``: the bricks are stored with the voxels their cells' far corners reach (9^3 per 8^3
+* ``rcq.volume.packed.APRON`` (off: a float32 render's peak 4.20 -> 6.04 bytes a voxel for a gain the loaded
+  machine did not resolve): the bricks are stored with the voxels their cells' far corners reach (9^3 per 8^3
   brick), so a cell's eight corners are at constant offsets from its first corner and each axis's brick term is
   taken once: 419 -> 404.
 * ``rcq.march.march.COUNT_FROM_VISITS``: the per-ray sample count, a float of loop state and an add a sample, is
@@ -112,9 +113,9 @@ def test_shorter_loop_changes_no_pixel_and_no_sample(rng, monkeypatch, options):
     """A user renders with any option set; with review207's four switches on, the image and every ray's sample
     count are those of the loop before bit for bit (the apron's bricks hold the same values, the guards select the
     same operands, the exponential is ``dr.exp``'s polynomial, the counts are integers). The throughput loop is 419
-    instructions before and 380 with all four; here the unshaded post-classified loop carries one float fewer
-    (the counter) where its visits step by one but for one gap (no lazy walk, no per-sample jumps, one gap), and
-    the same number elsewhere."""
+    instructions before, 394 with the three that ship on and 380 with all four. Here the unshaded post-classified
+    loop carries one float fewer (the counter) where its visits step by one but for one gap (no lazy walk, no
+    per-sample jumps, one gap), and the same number elsewhere."""
     from rcq.march.skip import Skipper
 
     options = dict(options)
@@ -158,7 +159,7 @@ def test_apron_bricks_hold_every_cells_far_corners(rng, monkeypatch):
     clipped to the padded grid: so local 8 is the next brick's first voxel, and every cell of the brick has its
     eight corners in it. Every element is checked against that formula, in float32, float16 (two halves a word)
     and uint8 (four codes a word). Before review207 (APRON off) a brick held 8^3 voxels and a cell at local 7 had
-    its far corners in the next brick: this test fails there (``stored_edge`` 8)."""
+    its far corners in the next brick: this test fails there (``stored_edge`` 8). (APRON ships off: set here.)"""
     import rcq.volume.packed as packed
     from rcq.volume.lookup import PAD
 

@@ -62,9 +62,12 @@ _SHIFT = BRICK.bit_length() - 1
 #: (review207) each brick stored with an apron: the (BRICK + 1)^3 voxels its BRICK^3 cells' corners reach, so that
 #: a cell's eight corners lie in one stored brick at the constant offsets 0, 1, E, E + 1, E^2, ... (E = BRICK + 1)
 #: from its lower corner, and the clamped trilinear lookup takes each axis's brick term once (not again for
-#: x0 + 1); the same values, so the same bits, in (9/8)^3 = 1.42 times the memory. False: bricks of BRICK^3 voxels
-#: (the code before)
-APRON = True
+#: x0 + 1); the same values, so the same bits, in (9/8)^3 = 1.42 times the memory. Off: the throughput loop's 419
+#: instructions became 404, but its time moved by less than the loaded machine's spread (0.97 to 0.99 of the
+#: kernel's), while a float32 render's peak rose from 4.20 to 6.04 bytes a voxel (``GRID_BYTES`` 4.5 would have to
+#: be 6.1: grids a fifth smaller refused); BENCHMARKS.md, "review207". False: bricks of BRICK^3 voxels (the code
+#: before)
+APRON = False
 
 
 def half_to_float(w, high: bool, signed: bool = True):
