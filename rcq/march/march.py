@@ -306,8 +306,8 @@ MARK_OPACITY = True
 
 #: (review207) a march whose visit counter steps by one but for one gap's jump (no lazy walk, no per-sample jumps,
 #: at most one gap) counts its samples after the loop from where the counter stopped (:func:`_visits`) instead of
-#: carrying a count (a float of loop state and an add a sample); the same counts. False: the count carried (the
-#: code before)
+#: carrying a count (a float of loop state and an add a sample); the same counts. Not in a gradient's replay. False:
+#: the count carried (the code before)
 COUNT_FROM_VISITS = True
 
 #: read each segment's value one iteration ahead where the classification allows (tests switch it off)
@@ -419,8 +419,9 @@ def _march_interval(plan: MarchPlan, acc, a, b, o, d, t0, t1, active, jitter, re
     i_end = (n - j_lo) if reverse else j_hi
     taken = mi.Float(0.0)
     # COUNT_FROM_VISITS: where the counter steps by one a visit but for one gap's jump, the visits are counted
-    # after the loop from where the counter stopped (no counter in the loop)
-    counted = COUNT_FROM_VISITS and lazy is None and jump is None and not isinstance(gap_from, tuple)
+    # after the loop from where the counter stopped (no counter in the loop); not in a replay (its loop as it was)
+    counted = (COUNT_FROM_VISITS and replay is None and lazy is None and jump is None
+               and not isinstance(gap_from, tuple))
     i_start = i
     v_ahead = mi.Float(0.0)
     len_ahead = mi.Float(0.0)

@@ -28,7 +28,8 @@ stored value per corner (the same encoding, the same 32-bit word per 8- or
 16-bit value), the same weights, the same nested ``lerp`` in the same
 order, the same wrap modes (each corner's coordinate wrapped per axis before
 its term is taken), so the images are equal bit for bit. The memory is the
-same up to rounding each padded axis up to a multiple of :data:`BRICK`.
+same up to rounding each padded axis up to a multiple of :data:`BRICK`
+(:data:`APRON`, off, stores each brick with its cells' far corners: 1.42 times it).
 
 Records that pack neighbours (two float32 in one 64-bit word, two halves or
 a 2x2 quad of uint8 codes in one 32-bit word, one gather for several
