@@ -321,6 +321,29 @@ PACKET_SCATTER = True
 PIECES_AT_ONCE = 1 << 22
 
 
+#: (review205) the NumPy arrays the adjoint hands to Dr.Jit are copied to 64-byte aligned memory first
+#: (:func:`_aligned`). Dr.Jit's LLVM backend maps a NumPy array's memory as it is and loads a kernel-wide input
+#: with ``align 64`` where its address is a multiple of 64, else ``align 1``: the same kernel got another hash, so
+#: another compile (or a load from the disk cache), at random from call to call (measured: the walk's kernel of
+#: 2363 operations took 5 hashes in 8 calls of the same tf_adjoint, 370 ms of LLVM compile for one of them).
+#: False: the arrays as NumPy made them (the code before); the same kernels' arithmetic, the same bits.
+ALIGNED_INPUTS = True
+
+
+def _aligned(a, dtype=None):
+    """``a`` (NumPy, as ``dtype``) contiguous at a 64-byte aligned address, where :data:`ALIGNED_INPUTS` (else
+    ``a.astype(dtype)`` as before): what a Dr.Jit array made of it loads by aligned loads in every call."""
+    a = np.asarray(a)
+    dtype = a.dtype if dtype is None else np.dtype(dtype)
+    if not ALIGNED_INPUTS:
+        return a.astype(dtype)
+    buf = np.empty(a.size * dtype.itemsize + 64, np.uint8)
+    at = (-buf.ctypes.data) % 64
+    out = buf[at:at + a.size * dtype.itemsize].view(dtype).reshape(a.shape)
+    out[...] = a
+    return out
+
+
 def whole_intervals(tf, lo: float, hi: float, n: int, ent) -> int:
     """How many whole TF intervals the table's entries ``ent`` (row-major indices) cross between their two values
     (review191): per entry, the TF's breaks past its first value s_f up to its last s_b in ray order (as
@@ -374,7 +397,7 @@ def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     C0, A0 = mi.Color3f(*col.T), mi.Float(alp)
     counts = np.zeros(ent.size, np.int64)
     for start in range(0, ent.size, int(lanes)):
-        block = mi.UInt32(ent[start:start + int(lanes)].astype(np.uint32))
+        block = mi.UInt32(_aligned(ent[start:start + int(lanes)], np.uint32))
         if reverse:
             cnt = _piece_bound(tf, lo, hi, n, length_over_h, substeps, block)
         else:
@@ -549,11 +572,11 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
     (review175): the walk skips the pieces of width 0 (:func:`_walk_pieces`' ``skip``; ``counts`` must be its
     counts) and the opacities' share is one reverse pass (:func:`_reverse_opacities`)."""
     total = int(counts.sum())
-    idx = mi.UInt32(ent.astype(np.uint32))
-    offsets = mi.UInt32((np.cumsum(counts) - counts).astype(np.uint32))
+    idx = mi.UInt32(_aligned(ent, np.uint32))
+    offsets = mi.UInt32(_aligned(np.cumsum(counts) - counts, np.uint32))
     rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
     if reverse:  # (counts a bound, _piece_bound: the slots past a lane's own count keep T = 0, its lane's)
-        rec[7] = mi.Float(np.repeat(np.arange(ent.size, dtype=np.float32), counts))
+        rec[7] = mi.Float(_aligned(np.repeat(np.arange(ent.size, dtype=np.float32), counts)))
     with dr.suspend_grad():
         C_tot, tau_tot, made = _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offsets, rec,
                                             skip=reverse)
@@ -562,10 +585,10 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
         return
     open_ = tau_tot < 1e30
     Ge = G[ent]
-    gC = mi.Color3f(*[mi.Float(Ge[:, ch].astype(np.float32)) for ch in range(3)])
-    g_tau = dr.select(open_, mi.Float(Ge[:, 3].astype(np.float32)) * dr.exp(-tau_tot), 0.0)
+    gC = mi.Color3f(*[mi.Float(_aligned(Ge[:, ch], np.float32)) for ch in range(3)])
+    g_tau = dr.select(open_, mi.Float(_aligned(Ge[:, 3], np.float32)) * dr.exp(-tau_tot), 0.0)
     if Gt is not None:
-        g_tau += dr.select(open_, mi.Float(Gt[ent].astype(np.float32)), 0.0)
+        g_tau += dr.select(open_, mi.Float(_aligned(Gt[ent], np.float32)), 0.0)
     # the tau coefficient's share of the later pieces: g_C . C_tot per lane, less g_C . C_after per piece
     lane = mi.UInt32(rec[7])
     u, u_next, q = rec[0], rec[1], mi.UInt32(rec[2])
@@ -829,17 +852,14 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     grad_c = dr.zeros(mi.Float64, 3 * K)
     grad_a = dr.zeros(mi.Float64, K)
     C0, A0 = mi.Color3f(*col.T), mi.Float(alp)
-    with dr.suspend_grad():
-        Cq, Eq, Tq = _interval_composites(tf, lo, hi, n, length_over_h, substeps)
-        good = _composites_finite(tf, lo, hi, n, length_over_h, substeps, C0, A0)
-        dr.eval(Cq, Eq, Tq, good)
+    Cq, Eq, Tq, good = _shared_composites(tf, lo, hi, n, length_over_h, substeps, col, alp, C0, A0)
     lanes_c = (2 * n - 1) * (K + 1)
     # A (3) and sum g_C . C_after, per composite lane (PACKET_SCATTER: one array, 4 per lane)
     acc = [dr.zeros(mi.Float64, 4 * lanes_c)] if PACKET_SCATTER else [dr.zeros(mi.Float64, lanes_c) for _ in range(4)]
     diff = dr.zeros(mi.Float64, lanes_c + 1)  # B's per-entry part, as a difference array
     counts = np.zeros(ent.size, np.int64)
     for start in range(0, ent.size, int(lanes)):
-        block = mi.UInt32(ent[start:start + int(lanes)].astype(np.uint32))
+        block = mi.UInt32(_aligned(ent[start:start + int(lanes)], np.uint32))
         with dr.suspend_grad():
             cnt = _walk_shared(tf, lo, hi, n, length_over_h, substeps, block, C0, A0, Cq, Eq, Tq, good)[2]
         counts[start:start + int(lanes)] = np.array(cnt).astype(np.int64)
@@ -862,17 +882,17 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     with dr.suspend_grad():
         _, cnt = _walk_composites(tf, lo, hi, n, length_over_h, substeps, kk, C0, A0)
     cnt = np.array(cnt).astype(np.int64)
-    offsets = mi.UInt32((np.cumsum(cnt) - cnt).astype(np.uint32))
+    offsets = mi.UInt32(_aligned(np.cumsum(cnt) - cnt, np.uint32))
     total = int(cnt.sum())
     rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
-    rec[7] = mi.Float(np.repeat(np.arange(cnt.size, dtype=np.float32), cnt))
+    rec[7] = mi.Float(_aligned(np.repeat(np.arange(cnt.size, dtype=np.float32), cnt)))
     with dr.suspend_grad():
         C_q, made = _walk_composites(tf, lo, hi, n, length_over_h, substeps, kk, C0, A0, offsets, rec)
         dr.eval(C_q, made, rec)
     if total:
         lane = mi.UInt32(rec[7])
         A = mi.Color3f(*[mi.Float(dr.gather(mi.Float64, acc[ch], kk)) for ch in range(3)])
-        B = dr.gather(mi.Float, mi.Float(B_np.astype(np.float32)), kk)
+        B = dr.gather(mi.Float, mi.Float(_aligned(B_np, np.float32)), kk)
         g_l = dr.gather(mi.Color3f, A, lane)
         coef_tau = dr.gather(mi.Float, B, lane) - dr.dot(g_l, dr.gather(mi.Color3f, C_q, lane)
                                                         - mi.Color3f(rec[4], rec[5], rec[6]))
@@ -883,6 +903,40 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
         _carry_pieces(tf, length_over_h, substeps, rec[0], rec[1], mi.UInt32(rec[2]), rec[3], g_l, coef_tau, s0,
                       d, C0, A0, grad_c, grad_a, True)
     return np.array(grad_c, np.float64).reshape(3, K).T, np.array(grad_a, np.float64)
+
+
+#: (review205) :func:`_tf_adjoint_shared`'s composites (:func:`_interval_composites`) and their finiteness
+#: (:func:`_composites_finite`), which depend on the TF (its points, the arrays the derivative is taken at), the
+#: range, the table's size and the step alone, not on the entries' adjoint, are kept for the next call with the same
+#: ones (:data:`_COMPOSITES`, the last :data:`COMPOSITES_KEPT`): a TF fit's views of one step, or a gradient of the
+#: same TF again, take them once. False: made at each call (the code before; the same kernels, the same bits).
+CACHE_COMPOSITES = True
+#: how many (TF, range, size, step) keys :data:`_COMPOSITES` keeps (a leveled table asks one per level)
+COMPOSITES_KEPT = 8
+_COMPOSITES: dict = {}
+
+
+def _shared_composites(tf, lo, hi, n, length_over_h, substeps, col, alp, C0, A0):
+    """``(Cq, Eq, Tq, good)`` of :func:`_tf_adjoint_shared`, evaluated, made or taken from :data:`_COMPOSITES`
+    (:data:`CACHE_COMPOSITES`; keyed by the TF's points and the arrays ``col``, ``alp`` byte for byte, the range,
+    n, the step, the sub-steps and the Dr.Jit backend)."""
+    key = None
+    if CACHE_COMPOSITES:
+        key = (np.ascontiguousarray(tf.points).tobytes(), np.ascontiguousarray(col, np.float32).tobytes(),
+               np.ascontiguousarray(alp, np.float32).tobytes(), float(lo), float(hi), int(n), float(length_over_h),
+               int(substeps), dr.backend_v(mi.Float))
+        hit = _COMPOSITES.get(key)
+        if hit is not None:
+            return hit
+    with dr.suspend_grad():
+        Cq, Eq, Tq = _interval_composites(tf, lo, hi, n, length_over_h, substeps)
+        good = _composites_finite(tf, lo, hi, n, length_over_h, substeps, C0, A0)
+        dr.eval(Cq, Eq, Tq, good)
+    if key is not None:
+        while len(_COMPOSITES) >= COMPOSITES_KEPT:
+            _COMPOSITES.pop(next(iter(_COMPOSITES)))
+        _COMPOSITES[key] = (Cq, Eq, Tq, good)
+    return Cq, Eq, Tq, good
 
 
 def _composites_finite(tf, lo, hi, n, length_over_h, substeps, C0, A0):
@@ -900,9 +954,9 @@ def _composites_finite(tf, lo, hi, n, length_over_h, substeps, C0, A0):
     total = int(cnt.sum())
     if total == 0:
         return good
-    offsets = mi.UInt32((np.cumsum(cnt) - cnt).astype(np.uint32))
+    offsets = mi.UInt32(_aligned(np.cumsum(cnt) - cnt, np.uint32))
     rec = [dr.zeros(mi.Float, total) for _ in range(8)]
-    rec[7] = mi.Float(np.repeat(np.arange(cnt.size, dtype=np.float32), cnt))
+    rec[7] = mi.Float(_aligned(np.repeat(np.arange(cnt.size, dtype=np.float32), cnt)))
     with dr.suspend_grad():
         _walk_composites(tf, lo, hi, n, length_over_h, substeps, k, C0, A0, offsets, rec)
         dr.eval(rec)
@@ -933,20 +987,20 @@ def _shared_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
     """:func:`_tf_adjoint_shared` for the entries ``ent`` (``counts``: :func:`_walk_shared`'s bounds): their partial
     pieces carried to the points, their whole intervals' shares scatter-added into ``acc`` and ``diff``."""
     total = int(counts.sum())
-    idx = mi.UInt32(ent.astype(np.uint32))
-    offsets = mi.UInt32((np.cumsum(counts) - counts).astype(np.uint32))
+    idx = mi.UInt32(_aligned(ent, np.uint32))
+    offsets = mi.UInt32(_aligned(np.cumsum(counts) - counts, np.uint32))
     rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
-    rec[7] = mi.Float(np.repeat(np.arange(ent.size, dtype=np.float32), counts))
+    rec[7] = mi.Float(_aligned(np.repeat(np.arange(ent.size, dtype=np.float32), counts)))
     Ge = G[ent]
-    gC = mi.Color3f(*[mi.Float(Ge[:, ch].astype(np.float32)) for ch in range(3)])
+    gC = mi.Color3f(*[mi.Float(_aligned(Ge[:, ch], np.float32)) for ch in range(3)])
     with dr.suspend_grad():
         C_tot, tau_tot, made, k_first, k_last = _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0,
                                                              Cq, Eq, Tq, good, offsets, rec, gC, acc)
         dr.eval(C_tot, tau_tot, made, k_first, k_last, rec, acc)
     open_ = tau_tot < 1e30
-    g_tau = dr.select(open_, mi.Float(Ge[:, 3].astype(np.float32)) * dr.exp(-tau_tot), 0.0)
+    g_tau = dr.select(open_, mi.Float(_aligned(Ge[:, 3], np.float32)) * dr.exp(-tau_tot), 0.0)
     if Gt is not None:
-        g_tau += dr.select(open_, mi.Float(Gt[ent].astype(np.float32)), 0.0)
+        g_tau += dr.select(open_, mi.Float(_aligned(Gt[ent], np.float32)), 0.0)
     with dr.suspend_grad():
         has = k_first != NO_LANE
         x = mi.Float64(g_tau - dr.dot(gC, C_tot))

@@ -1,0 +1,203 @@
+r"""review205: the pre-integrated TF gradient's table adjoint without recompiles, its composites kept per TF (issue 17,
+goal 3).
+
+A user differentiates a TF's colours and opacities with ``order="preintegrated"`` and times the gradient against a
+forward render (``benchmarks/grad_cost_preintegrated.py``, the MNI scan, a 64-point TF, table 1024). Before, the
+same gradient took 167 to 587 ms from call to call in one process (8 calls, near idle; BENCHMARKS.md review205):
+``tf_adjoint`` handed NumPy arrays to Dr.Jit (the entries' indices, the pieces' lanes, the offsets, the entries'
+adjoints), whose LLVM backend maps a NumPy array's memory as it is and emits ``align 64`` loads for an input at a
+64-byte aligned address, ``align 1`` elsewhere: the same kernel took another hash and was compiled again (or loaded
+from the disk cache) whenever NumPy's allocator placed an array otherwise (the walk's kernel of 2363 operations: 4
+hashes in 8 gradients, up to 370 ms of LLVM each). After (``ALIGNED_INPUTS``): 175 to 195 ms, one hash per kernel.
+Also (``CACHE_COMPOSITES``) the shared adjoint's interval composites and their finiteness, which depend on the TF,
+range, size and step alone, are made once per TF, not at every gradient (a TF fit's views of one step share them).
+
+Neither changes a bit of the result: aligned loads load the same values, and the kept composites are the arrays the
+call would make (tests below, bit for bit, and review159's central differences of the float64 twin through them).
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+
+def _load_alignments(make):
+    """The alignments of the vector loads of the kernel ``make() * 3 + 1`` (Dr.Jit's kernel history)."""
+    x = make()
+    dr.sync_thread()
+    dr.kernel_history_clear()
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.eval(x * 3.0 + 1.0)
+        dr.sync_thread()
+        hist = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    ir = [k["ir"].getvalue() for k in hist if k.get("type") == dr.KernelType.JIT][0]
+    return {line.split("align")[1].split(",")[0].strip() for line in ir.splitlines() if "load <" in line}
+
+
+@pytest.mark.parametrize("offset", [0, 1, 3, 5, 16])
+@pytest.mark.parametrize("dtype", [np.float32, np.uint32])
+def test_aligned_copies_are_aligned_and_equal(offset, dtype):
+    """``_aligned`` of a view at any offset (4 bytes apart: every address mod 64 that NumPy's 16-byte aligned
+    allocations and their slices give): at a multiple of 64, the same values, the asked dtype, contiguous; and
+    with ALIGNED_INPUTS False the values as ``astype`` made them (the code before)."""
+    from rcq.volume import preintegrate as P
+
+    base = np.arange(50_000 + offset, dtype=np.float64)[offset:]
+    out = P._aligned(base, dtype)
+    assert out.ctypes.data % 64 == 0 and out.flags.c_contiguous and out.dtype == dtype
+    assert np.array_equal(out, base.astype(dtype))
+    old = P.ALIGNED_INPUTS
+    try:
+        P.ALIGNED_INPUTS = False
+        assert np.array_equal(P._aligned(base, dtype), base.astype(dtype))
+    finally:
+        P.ALIGNED_INPUTS = old
+
+
+def test_dr_jit_loads_a_mapped_array_by_its_address():
+    """The mechanism the switch works around, so that this test fails if Dr.Jit changes it: a Dr.Jit array made of
+    a NumPy view at an address 4 bytes past a multiple of 64 is loaded by ``align 1`` loads; of ``_aligned``'s
+    copy, by ``align 64`` loads (so the kernel's IR, and hash, do not depend on where NumPy put the array)."""
+    from rcq.volume import preintegrate as P
+
+    raw = np.zeros(50_000 + 32, np.float32)
+    at = ((-raw.ctypes.data) % 64) // 4 + 1  # 4 bytes past a multiple of 64
+    view = raw[at:at + 50_000]
+    assert view.ctypes.data % 64 == 4
+    assert _load_alignments(lambda: mi.Float(view)) == {"1"}
+    assert _load_alignments(lambda: mi.Float(P._aligned(view))) == {"64"}
+
+
+def _case(rng, K=9, n=40):
+    from rcq.optics.transfer import LinearTF
+
+    x = np.r_[0.0, np.sort(rng.uniform(0.05, 0.95, K - 2)), 1.0]
+    a = rng.uniform(0.0, 0.8, K)
+    a[1], a[2] = 0.0, 1.0  # an opacity of 0 and one of 1 (hard values)
+    c = rng.uniform(0.0, 1.0, (K, 3))
+    c[3, 0] = 1.0
+    tf = LinearTF(np.c_[x, c, a])
+    keep = rng.uniform(size=n * n) < 0.5
+    g = (rng.normal(size=(n * n, 4)) * keep[:, None]).astype(np.float32).ravel()
+    t = (rng.normal(size=n * n) * keep).astype(np.float32)
+    return tf, n, g, t
+
+
+def _kernel_hashes(fn):
+    dr.sync_thread()
+    dr.kernel_history_clear()
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        out = fn()
+        dr.sync_thread()
+        hist = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    return out, [k["hash"] for k in hist if k.get("type") == dr.KernelType.JIT and k.get("operation_count", 0) > 100]
+
+
+@pytest.mark.parametrize("method", ["shared", "reverse"])
+def test_switches_change_no_bit_and_the_kernels_keep_their_hashes(rng, monkeypatch, one_thread, method):
+    """tf_adjoint (shared and reverse, 9 points with an opacity of 0 and one of 1, table 40, half the entries' adjoints
+    random and 0 elsewhere, the depth's too) with ALIGNED_INPUTS and CACHE_COMPOSITES on, 5 calls, and off: the same
+    bits each call (on one thread, ``one_thread``: on two the float64 scatter-adds' per-thread sums split the pieces
+    by chance, an A/A difference of an ulp); and on, every call ran the same kernels (the same list of hashes of
+    the kernels above 100 operations), where before an entry array's address mod 64 picked one of two IRs per
+    input (with ALIGNED_INPUTS False in the loop this test failed in 4 of 6 runs: by chance, where NumPy's
+    allocator put the arrays)."""
+    from rcq.volume import preintegrate as P
+
+    tf, n, g, t = _case(rng)
+    monkeypatch.setattr(P, "ALIGNED_INPUTS", False)
+    monkeypatch.setattr(P, "CACHE_COMPOSITES", False)
+    ref = P.tf_adjoint(tf, 0.0, 1.0, n, 1.7, g, t, method=method)
+    assert np.abs(ref[0]).max() > 0.01 and np.abs(ref[1]).max() > 0.01
+    monkeypatch.setattr(P, "ALIGNED_INPUTS", True)
+    monkeypatch.setattr(P, "CACHE_COMPOSITES", True)
+    monkeypatch.setattr(P, "_COMPOSITES", {})
+    seen = []
+    for _ in range(5):
+        # (a NumPy array of a new size between calls: the allocator's next addresses differ)
+        junk = np.empty(int(rng.integers(1, 4000)), np.float32)
+        out, hashes = _kernel_hashes(lambda: P.tf_adjoint(tf, 0.0, 1.0, n, 1.7, g, t, method=method))
+        del junk
+        assert np.array_equal(out[0], ref[0]) and np.array_equal(out[1], ref[1])
+        seen.append(hashes)
+    assert all(h == seen[1] for h in seen[1:]), "the same tf_adjoint compiled other kernels"
+
+
+def test_kept_composites_are_the_ones_a_call_makes_and_follow_the_tf(rng, monkeypatch, one_thread):
+    """CACHE_COMPOSITES: the second call with the same TF takes the kept composites (_interval_composites runs once,
+    a spy counts it) and gives the first call's bits; a TF with other opacities, or the same TF at another step
+    length or table size, is another key (its result bit for bit that of a call without the cache, so nothing stale
+    is read), and at most COMPOSITES_KEPT keys are kept (on one thread: see above)."""
+    from rcq.optics.transfer import LinearTF
+    from rcq.volume import preintegrate as P
+
+    tf, n, g, t = _case(rng)
+    calls = []
+    orig = P._interval_composites
+
+    def spy(*a, **k):
+        calls.append(1)
+        return orig(*a, **k)
+
+    monkeypatch.setattr(P, "_interval_composites", spy)
+    monkeypatch.setattr(P, "_COMPOSITES", {})
+    monkeypatch.setattr(P, "CACHE_COMPOSITES", True)
+    first = P.tf_adjoint(tf, 0.0, 1.0, n, 1.7, g, t, method="shared")
+    again = P.tf_adjoint(tf, 0.0, 1.0, n, 1.7, g, t, method="shared")
+    assert len(calls) == 1
+    assert np.array_equal(first[0], again[0]) and np.array_equal(first[1], again[1])
+    pts = tf.points.copy()
+    pts[:, 4] = np.clip(pts[:, 4] * 0.7 + 0.05, 0.0, 1.0)
+    other = LinearTF(pts)
+    variants = [(other, n, 1.7), (tf, n, 3.0), (tf, n - 8, 1.7)]
+    kept = [P.tf_adjoint(T, 0.0, 1.0, m, L, g[:4 * m * m], t[:m * m], method="shared") for T, m, L in variants]
+    assert len(calls) == 4
+    monkeypatch.setattr(P, "CACHE_COMPOSITES", False)
+    for (T, m, L), out in zip(variants, kept, strict=True):
+        fresh = P.tf_adjoint(T, 0.0, 1.0, m, L, g[:4 * m * m], t[:m * m], method="shared")
+        assert np.array_equal(out[0], fresh[0]) and np.array_equal(out[1], fresh[1])
+    assert not np.array_equal(kept[0][1], first[1])
+    monkeypatch.setattr(P, "CACHE_COMPOSITES", True)
+    monkeypatch.setattr(P, "COMPOSITES_KEPT", 2)
+    P.tf_adjoint(tf, 0.0, 1.0, n, 2.5, g, t, method="shared")
+    assert len(P._COMPOSITES) <= 2
+
+
+def test_review159s_finite_differences_hold_with_kept_composites(rng, monkeypatch):
+    """review159's check of mi.render's TF gradient against the float64 twin's central differences (every colour
+    and opacity within 2e-4 of max|fd|; f = 1, table 32), with the shared adjoint, the switches on, run twice: the
+    second run's gradients take the composites the first kept (a spy sees one _interval_composites per TF)."""
+    import importlib.util
+    from pathlib import Path
+
+    from rcq.volume import preintegrate as P
+
+    spec = importlib.util.spec_from_file_location("_review159_for_205", Path(__file__).with_name("test_review159.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    made, taken = [], []
+    orig = P._shared_composites
+
+    def spy(tf, *a, **k):
+        before = len(P._COMPOSITES)
+        out = orig(tf, *a, **k)
+        (made if len(P._COMPOSITES) != before or not P._COMPOSITES else taken).append(1)
+        return out
+
+    monkeypatch.setattr(P, "TF_ADJOINT", "shared")
+    monkeypatch.setattr(P, "ALIGNED_INPUTS", True)
+    monkeypatch.setattr(P, "CACHE_COMPOSITES", True)
+    monkeypatch.setattr(P, "_COMPOSITES", {})
+    monkeypatch.setattr(P, "_shared_composites", spy)
+    for _ in range(2):
+        mod.test_reverse_tf_gradients_match_central_differences_of_the_twin(rng, mod.CASES[0])
+    assert made and taken
