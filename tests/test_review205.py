@@ -201,3 +201,111 @@ def test_review159s_finite_differences_hold_with_kept_composites(rng, monkeypatc
     for _ in range(2):
         mod.test_reverse_tf_gradients_match_central_differences_of_the_twin(rng, mod.CASES[0])
     assert made and taken
+
+
+def _review185():
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("_review185_for_205", Path(__file__).with_name("test_review185.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _totals(tf, n, length):
+    from rcq.volume.preintegrate import PreintegrationTable
+
+    table = PreintegrationTable(tf, 0.0, 1.0, n, length)
+    return table, (table.texture.tensor().array, None if table.depth is None else table.depth.tensor().array)
+
+
+@pytest.mark.parametrize("method", ["shared", "reverse"])
+@pytest.mark.parametrize("case", range(6))
+def test_fused_walk_within_review185s_bound_of_the_walk_that_records(rng, monkeypatch, method, case):
+    """FUSED_WALK: tf_adjoint given the table (``totals``) carries each piece in the walk that makes it, its depth's
+    coefficient g_tau - g_C . (C - C_after) from the table's C and depth, not the walk's own, which lie within the
+    builds' 1e-6 of them (review183: 9.5e-7): the coefficient moves by g_C . dC, each entry's share by dC times its
+    depth's derivative, within review185's 1e-5 of the largest component (its ``_compare``, the opacities of exactly
+    1 finite alone), against the code before (totals None: count, record, carry), on review185's six cases (K, n,
+    step length; opacities 0 and 1 and colours 0 and 1 in the hard ones, points on the table's grid in two), the
+    entries' adjoints random, a third 0, the depth's too. Where a piece's reverse pass is not finite
+    (opacity 1) would go to the fallback's forward passes (none is, here: the next test sends some there)."""
+    from rcq.volume import preintegrate as P
+
+    mod = _review185()
+    K, n, length, hard, x = mod.CASES[case]
+    tf = mod._tf(rng, K, hard, x)
+    g, gt = mod._adjoints(rng, n)
+    table, totals = _totals(tf, n, length)
+    gt = gt if table.depth is not None else None
+    before = P.tf_adjoint(tf, 0.0, 1.0, n, length, g, gt, method=method)
+    after = P.tf_adjoint(tf, 0.0, 1.0, n, length, g, gt, method=method, totals=totals)
+    assert np.abs(before[0]).max() > 0.1 and np.abs(before[1]).max() > 0.1
+    mod._compare(after, before, tf)
+    monkeypatch.setattr(P, "FUSED_WALK", False)
+    old = P.tf_adjoint(tf, 0.0, 1.0, n, length, g, gt, method=method, totals=totals)
+    assert np.array_equal(old[0], before[0]) or np.abs(old[0] - before[0]).max() <= 1e-12 * np.abs(before[0]).max()
+
+
+@pytest.mark.parametrize("method", ["shared", "reverse"])
+@pytest.mark.parametrize("share", [0.3, 1.0])
+def test_fused_walk_leaves_pieces_to_the_forward_passes(rng, monkeypatch, method, share):
+    """The fused walk leaves a piece whose reverse pass is not finite to review171's forward passes (its entry's
+    pieces recorded again, _fused_fallback, then _carry_pieces' forward_only). No piece of these TFs is such (nor of
+    the MNI scan's, measured: no entry flagged on review185's six cases and two TFs with an opacity of 1 inside), so a
+    share of them (FUSED_SEND: 30 %, all, by the piece's start) is sent there besides, as review175's test does for
+    its reverse pass: the gradient is the recording walk's within review185's bound (review185's case 2: K = 6,
+    table 24, step 2, hard), so each sent piece's opacities' share is added once, to the right points; a spy sees the
+    fallback's entries, and with the fallback patched out the opacities are farther than the bound (the test sees
+    its work)."""
+    from rcq.volume import preintegrate as P
+
+    mod = _review185()
+    tf = mod._tf(rng, 6, True)
+    n, length = 24, 2.0
+    g, gt = mod._adjoints(rng, n)
+    table, totals = _totals(tf, n, length)
+    gt = gt if table.depth is not None else None
+    before = P.tf_adjoint(tf, 0.0, 1.0, n, length, g, gt, method=method)
+    seen = []
+    orig = P._fused_fallback
+
+    def spy(tf_, lo, hi, n_, length_, sub, e, *a, **k):
+        seen.append(len(e))
+        return orig(tf_, lo, hi, n_, length_, sub, e, *a, **k)
+
+    monkeypatch.setattr(P, "FUSED_SEND", share)
+    monkeypatch.setattr(P, "_fused_fallback", spy)
+    after = P.tf_adjoint(tf, 0.0, 1.0, n, length, g, gt, method=method, totals=totals)
+    assert seen and seen[0] > 50
+    mod._compare(after, before, tf)
+    monkeypatch.setattr(P, "_fused_fallback", lambda *a, **k: None)
+    without = P.tf_adjoint(tf, 0.0, 1.0, n, length, g, gt, method=method, totals=totals)
+    scale = max(1.0, np.abs(before[0]).max(), np.abs(before[1]).max())
+    assert np.abs(without[1] - before[1]).max() > 1e-3 * scale
+
+
+def test_review159s_finite_differences_hold_with_the_fused_walk(rng, monkeypatch):
+    """review159's check of mi.render's TF gradient against the float64 twin's central differences (every colour and
+    opacity within 2e-4 of max|fd|; f = 1 and f = 3, table 32) and its hard TF (an opacity of 0 and one of 1: the
+    one-sided difference at the 0, a finite gradient at the 1), through tf_gradient, which hands tf_adjoint its
+    table: the fused walk is the one taken (a spy counts _fused_block's calls), for reverse and shared alike."""
+    from rcq.volume import preintegrate as P
+
+    mod = _review185()._review159()
+    calls = []
+    orig = P._fused_block
+
+    def spy(*a, **k):
+        calls.append(1)
+        return orig(*a, **k)
+
+    monkeypatch.setattr(P, "FUSED_WALK", True)
+    monkeypatch.setattr(P, "_fused_block", spy)
+    for method in ("reverse", "shared"):
+        monkeypatch.setattr(P, "TF_ADJOINT", method)
+        for integrator in (mod.CASES[0], mod.CASES[3]):
+            mod.test_reverse_tf_gradients_match_central_differences_of_the_twin(rng, integrator)
+        mod.test_opacities_of_zero_and_one_take_the_one_sided_derivative(rng)
+    assert len(calls) >= 8

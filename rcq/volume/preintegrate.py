@@ -206,7 +206,7 @@ def tf_tangents(tf, lo: float, hi: float, n: int, length_over_h: float, d_color,
 
 
 def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=None, substeps: int = 64,
-               color=None, alpha=None, lanes: int = 1 << 21, method=None):
+               color=None, alpha=None, lanes: int = 1 << 21, method=None, totals=None):
     r"""``(grad_color, grad_alpha)`` (NumPy, (K, 3) and (K,)): the table's adjoint carried to the linear TF's
     control points, :math:`\partial\mathcal{L}/\partial\theta_p = \sum_e g_e\,\partial E_e/\partial\theta_p
     + g_{\tau,e}\,\partial\tau_e/\partial\theta_p`, for ``g`` (``mi.Float``, 4 per entry, row-major: the loss's
@@ -234,7 +234,9 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     pieces where they lie in a whole TF interval of the entry summed onto the interval's composite, each carried
     once per (diagonal, interval), :func:`_tf_adjoint_shared`, review185) or ``"auto"`` (review191: shared where the
     entries cross at least :data:`SHARED_FROM` whole TF intervals, :func:`whole_intervals`, else reverse); None:
-    :data:`TF_ADJOINT`."""
+    :data:`TF_ADJOINT`. ``totals`` (review205): the table itself, ``(rgba, depth)`` (``mi.Float``, 4 per entry and
+    1 per entry or None, row-major, as :class:`PreintegrationTable` holds them): ``"shared"`` then carries the pieces
+    in their walk (:data:`FUSED_WALK`)."""
     from rcq.optics.transfer import LinearTF
 
     if type(tf) is not LinearTF:
@@ -260,12 +262,13 @@ def tf_adjoint(tf, lo: float, hi: float, n: int, length_over_h: float, g, g_tau=
     if method == "shared":
         col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
         alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
-        return _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes)
+        return _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes,
+                                  totals if FUSED_WALK and PACKET_SCATTER else None)
     if method in ("pieces", "reverse"):
         col = pts[:, 1:4].astype(np.float32) if color is None else np.array(dr.detach(color), np.float32).T
         alp = pts[:, 4].astype(np.float32) if alpha is None else np.array(dr.detach(alpha), np.float32).ravel()
         return _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes,
-                                  method == "reverse")
+                                  method == "reverse", totals if FUSED_WALK and PACKET_SCATTER else None)
     # the points whose hat [x_{p-1}, x_{p+1}] a segment's values reach (its ends as _entries makes them, widened by
     # float32's rounding of them many times over): p from the last point at or below the least value, minus one,
     # to the first at or above the largest
@@ -365,7 +368,8 @@ def whole_intervals(tf, lo: float, hi: float, n: int, ent) -> int:
     return int(np.maximum(crossed - 1, 0).sum(dtype=np.int64))
 
 
-def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes, reverse=False):
+def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes, reverse=False,
+                       totals=None):
     r""":func:`tf_adjoint` by one lane per entry used (review171). A first walk of each entry's pieces (the build's
     own loop, :func:`_walk_pieces`) counts them; a second gives the entry's colour :math:`C` and depth
     :math:`\tau` and records each piece i (its ends, interval, transmittance :math:`T_i` before it and colour
@@ -389,13 +393,19 @@ def _tf_adjoint_pieces(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     evaluated: the first walk was a whole evaluation of each piece), the walk skips the pieces of width 0 (each
     break behind the entry's first u was one: 75 % of the MNI scan's pieces with a 64-point TF), and the
     opacities' share is one reverse pass per piece (:func:`_reverse_opacities`) with the forward passes on the
-    pieces where it is not finite alone."""
+    pieces where it is not finite alone. ``totals`` (with ``reverse``, review205): each piece carried in the walk
+    that makes it (:func:`_fused_block`)."""
     K = tf.points.shape[0]
     # (float64 sums: a 64-point TF's pieces are some millions, whose float32 sum lost 3e-5 of the largest)
     grad_c = dr.zeros(mi.Float64, 3 * K)
     grad_a = dr.zeros(mi.Float64, K)
     C0, A0 = mi.Color3f(*col.T), mi.Float(alp)
     counts = np.zeros(ent.size, np.int64)
+    if reverse and totals is not None:  # (review205) each piece carried in the walk that makes it
+        for start in range(0, ent.size, int(lanes)):
+            _fused_block(tf, lo, hi, n, length_over_h, substeps, ent[start:start + int(lanes)], G, Gt, C0, A0, None,
+                         None, None, None, None, None, grad_c, grad_a, totals)
+        return np.array(grad_c, np.float64).reshape(3, K).T, np.array(grad_a, np.float64)
     for start in range(0, ent.size, int(lanes)):
         block = mi.UInt32(_aligned(ent[start:start + int(lanes)], np.uint32))
         if reverse:
@@ -604,9 +614,11 @@ def _pieces_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
 
 
 def _carry_pieces(tf, length_over_h, substeps, u, u_next, q, T, g_l, coef_tau, s_f, d, C0, A0, grad_c, grad_a,
-                  reverse):
+                  reverse, forward_only=False):
     """:func:`_pieces_block`'s flat pass: the pieces [u, u_next] (of interval q, values ``s_f + u d``) whose loss
-    part is ``T g_l . P + coef_tau dtau`` carried to the points, scatter-added into ``grad_c``, ``grad_a``."""
+    part is ``T g_l . P + coef_tau dtau`` carried to the points, scatter-added into ``grad_c``, ``grad_a``.
+    ``forward_only`` (review205, with ``reverse``): the forward passes on the pieces whose reverse pass is not
+    finite alone (:func:`_fused_block` carried the rest, and these pieces' colours, in its walk)."""
     K = tf.points.shape[0]
     _, OPQ, _ = _piece_constants(tf, length_over_h, substeps)
     opq = dr.gather(mi.Bool, OPQ, q)
@@ -623,38 +635,43 @@ def _carry_pieces(tf, length_over_h, substeps, u, u_next, q, T, g_l, coef_tau, s
     if reverse:  # the colours' share below from the reverse pass's own primal (one kernel for both)
         w_a, w_b, scale, bad, g1, g3 = _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau,
                                                           (k_1, k1_1, t_1), (k_3, k1_3, t_3),
-                                                          None if packet else grad_a)
+                                                          None if packet or forward_only else grad_a,
+                                                          _sent_also(u) if forward_only else None)
+        if forward_only:
+            dr.eval(bad)
     else:
         with dr.suspend_grad():
             _, _, _, w_a, w_b, scale = _piece_terms(ra1, ra3, c_a, c_b, d, width, lam, opq)
     with dr.suspend_grad():
-        # colours: P = scale ((1.5 w_a - 0.5 w_b) c_1 + (1.5 w_b - 0.5 w_a) c_3), c the hats' sum where not clipped
-        f1 = T * scale * (1.5 * w_a - 0.5 * w_b)
-        f3 = T * scale * (1.5 * w_b - 0.5 * w_a)
-        shares = []
-        for ch in range(3):
-            if reverse:
-                v1, v3 = [dr.select((rc[ch] > 0.0) & (rc[ch] <= 1.0), g_l[ch] * f, 0.0) for rc, f in ((rc1, f1),
-                                                                                                   (rc3, f3))]
-                if packet:
-                    shares.append((v1, v3))
-                else:
-                    _hat_scatter(grad_c, ch * K, v1, v3, (k_1, k1_1, t_1), (k_3, k1_3, t_3))
-                continue
-            for kk, kk1, tt, f, rc in ((k_1, k1_1, t_1, f1, rc1), (k_3, k1_3, t_3, f3, rc3)):
-                m = (rc[ch] > 0.0) & (rc[ch] <= 1.0)
-                val = g_l[ch] * f
-                dr.scatter_add(grad_c, mi.Float64(val * (1.0 - tt)), ch * K + kk, m)
-                dr.scatter_add(grad_c, mi.Float64(val * tt), ch * K + kk1, m & (kk1 != kk))
-        if packet:  # (review191) the four shares of a point (3 colours, the opacity) as one packet
-            shares.append((g1, g3))
-            acc = _hat_scatter_points(K, shares, (k_1, k1_1, t_1), (k_3, k1_3, t_3))
-            dr.eval(acc, bad)  # (one kernel: bad read after acc's gather was the reverse pass again)
-            i = dr.arange(mi.UInt32, 3 * K)
-            dr.scatter_add(grad_c, dr.gather(mi.Float64, acc, 4 * (i % K) + i // K), i)
-            dr.scatter_add(grad_a, dr.gather(mi.Float64, acc, 4 * dr.arange(mi.UInt32, K) + 3),
-                           dr.arange(mi.UInt32, K))
-        dr.eval(grad_c, grad_a, bad if reverse else None)
+        if not forward_only:
+            # colours: P = scale ((1.5 w_a - 0.5 w_b) c_1 + (1.5 w_b - 0.5 w_a) c_3), c the hats' sum where not
+            # clipped
+            f1 = T * scale * (1.5 * w_a - 0.5 * w_b)
+            f3 = T * scale * (1.5 * w_b - 0.5 * w_a)
+            shares = []
+            for ch in range(3):
+                if reverse:
+                    v1, v3 = [dr.select((rc[ch] > 0.0) & (rc[ch] <= 1.0), g_l[ch] * f, 0.0)
+                              for rc, f in ((rc1, f1), (rc3, f3))]
+                    if packet:
+                        shares.append((v1, v3))
+                    else:
+                        _hat_scatter(grad_c, ch * K, v1, v3, (k_1, k1_1, t_1), (k_3, k1_3, t_3))
+                    continue
+                for kk, kk1, tt, f, rc in ((k_1, k1_1, t_1, f1, rc1), (k_3, k1_3, t_3, f3, rc3)):
+                    m = (rc[ch] > 0.0) & (rc[ch] <= 1.0)
+                    val = g_l[ch] * f
+                    dr.scatter_add(grad_c, mi.Float64(val * (1.0 - tt)), ch * K + kk, m)
+                    dr.scatter_add(grad_c, mi.Float64(val * tt), ch * K + kk1, m & (kk1 != kk))
+            if packet:  # (review191) the four shares of a point (3 colours, the opacity) as one packet
+                shares.append((g1, g3))
+                acc = _hat_scatter_points(K, shares, (k_1, k1_1, t_1), (k_3, k1_3, t_3))
+                dr.eval(acc, bad)  # (one kernel: bad read after acc's gather was the reverse pass again)
+                i = dr.arange(mi.UInt32, 3 * K)
+                dr.scatter_add(grad_c, dr.gather(mi.Float64, acc, 4 * (i % K) + i // K), i)
+                dr.scatter_add(grad_a, dr.gather(mi.Float64, acc, 4 * dr.arange(mi.UInt32, K) + 3),
+                               dr.arange(mi.UInt32, K))
+            dr.eval(grad_c, grad_a, bad if reverse else None)
 
     def hat(k, k1, t, P):
         return dr.select(k == P, 1.0 - t, 0.0) + dr.select((k1 == P) & (k1 != k), t, 0.0)
@@ -833,7 +850,7 @@ def _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq
     return C, mi.Float(dr.minimum(tau, 1e30)), count, k_first, k_last
 
 
-def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes):
+def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, alp, lanes, totals=None):
     r""":func:`tf_adjoint` with ``method="shared"`` (review185): review175's per-piece reverse pass on each entry's
     partial pieces (before its first and from its last whole TF interval, :func:`_walk_shared`), and each whole
     interval's share summed onto its (diagonal, interval) composite (:func:`_interval_composites`: the same pieces
@@ -847,7 +864,8 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     :math:`A = \sum T_q g_C` and :math:`B = \sum g_\tau - g_C\cdot(C - C_{\le q})` make it
     :func:`_pieces_block`'s lane with g_C = A, g_tau = B, C_tot = c_q, carried by one reverse pass per composite
     piece (:func:`_carry_pieces`). B's :math:`g_\tau - g_C\cdot C` part is the entry's alone, added over its
-    consecutive whole intervals by a difference array and a prefix sum."""
+    consecutive whole intervals by a difference array and a prefix sum. ``totals`` (the table's entries, review205):
+    the entries' own pieces carried in their walk (:func:`_fused_block`)."""
     K = tf.points.shape[0]
     grad_c = dr.zeros(mi.Float64, 3 * K)
     grad_a = dr.zeros(mi.Float64, K)
@@ -858,12 +876,15 @@ def _tf_adjoint_shared(tf, lo, hi, n, length_over_h, G, Gt, ent, substeps, col, 
     acc = [dr.zeros(mi.Float64, 4 * lanes_c)] if PACKET_SCATTER else [dr.zeros(mi.Float64, lanes_c) for _ in range(4)]
     diff = dr.zeros(mi.Float64, lanes_c + 1)  # B's per-entry part, as a difference array
     counts = np.zeros(ent.size, np.int64)
-    for start in range(0, ent.size, int(lanes)):
+    for start in range(0, ent.size if totals is None else 0, int(lanes)):
         block = mi.UInt32(_aligned(ent[start:start + int(lanes)], np.uint32))
         with dr.suspend_grad():
             cnt = _walk_shared(tf, lo, hi, n, length_over_h, substeps, block, C0, A0, Cq, Eq, Tq, good)[2]
         counts[start:start + int(lanes)] = np.array(cnt).astype(np.int64)
-    start = 0
+    for start in range(0, ent.size if totals is not None else 0, int(lanes)):
+        _fused_block(tf, lo, hi, n, length_over_h, substeps, ent[start:start + int(lanes)], G, Gt, C0, A0, Cq, Eq,
+                     Tq, good, acc[0], diff, grad_c, grad_a, totals)
+    start = 0 if totals is None else ent.size
     while start < ent.size:
         csum = np.cumsum(counts[start:start + int(lanes)])
         stop = start + max(1, int(np.searchsorted(csum, PIECES_AT_ONCE, "right")))
@@ -1020,6 +1041,254 @@ def _shared_block(tf, lo, hi, n, length_over_h, substeps, ent, counts, G, Gt, C0
                   C0, A0, grad_c, grad_a, True)
 
 
+#: (review205) :func:`_tf_adjoint_shared` carries each entry's own pieces to the points in the walk that makes them
+#: (:func:`_walk_fused`: the piece's reverse pass and packet scatter-adds in the loop body), its coefficient of the
+#: piece's depth :math:`g_\tau - g_C\cdot(C - C_{\le i})` from the table's own C and depth for the entry (the
+#: replay read them), known before the walk: no count of the pieces, no record of them, no flat pass over them. Where
+#: ``tf_adjoint`` is given no table (``totals`` None) or this is False: the walk counts, records, then carries (the
+#: code before). The table's C and depth are the build's (:func:`_build_table_shared`), the walk's own are the
+#: adjoint's arithmetic, within 1e-6 of them (review183): the coefficient moves by :math:`g_C\cdot\delta C`, the
+#: gradient within review185's 1e-5 of the largest (``tests/test_review205.py``).
+FUSED_WALK = True
+#: tests only (review205): the share in (0, 1] of the fused walk's pieces sent to the forward passes besides those
+#: whose reverse pass is not finite (none of the tests' TFs has such a piece, nor the MNI scan's), chosen by
+#: :func:`_sent_also` from the piece's start; None: none
+FUSED_SEND = None
+
+
+def _sent_also(u):
+    """The pieces (by their start u) that :data:`FUSED_SEND` sends to the forward passes, or None: the same in the
+    fused walk and in its fallback's record (u recorded exactly)."""
+    if FUSED_SEND is None:
+        return None
+    w = u * 7919.0 + 0.31
+    return (w - dr.floor(w)) < float(FUSED_SEND)
+
+
+def _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K, pts):
+    r""":func:`_adjoint_piece`'s piece (the same arithmetic, so the walk's C, T and tau keep their bits) with
+    :func:`_carry_pieces`' carry of it (reverse, packet) done at once: its loss part :math:`T\,g_C\cdot P +
+    c_\tau\,\Delta\tau`, :math:`c_\tau = g_\tau - g_C\cdot(C_t - C_{\le i})` (``Ct`` the entry's colour from the
+    table), differentiated by the quarter points' opacities (one reverse pass of the piece's own primal), and the
+    colours' closed form, scatter-added into ``pts`` ((K, 4) float64, point-major, :func:`_hat_scatter_points`).
+    Returns ``(C, T, tau, bad)``: after the piece, and where its reverse pass was not finite (its opacities' share
+    left out here, as :func:`_reverse_opacities` leaves it: the forward passes take those pieces)."""
+    width = u_next - u
+    k_1, k1_1, t_1, rc1, ra1 = lookup(dr.fma(dr.fma(0.25, width, u), d, s0), C0, A0)
+    k_3, k1_3, t_3, rc3, ra3 = lookup(dr.fma(dr.fma(0.75, width, u), d, s0), C0, A0)
+    c1, c3 = dr.clip(rc1, 0.0, 1.0), dr.clip(rc3, 0.0, 1.0)
+    c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
+    with dr.resume_grad():
+        r1, r3 = mi.Float(dr.detach(ra1)), mi.Float(dr.detach(ra3))
+        dr.enable_grad(r1, r3)
+        P, dtau, ex, w_a, w_b, scale = _piece_terms(r1, r3, c_a, c_b, d, width, lam, opq)
+        P0, dtau0, ex0 = mi.Color3f(dr.detach(P)), mi.Float(dr.detach(dtau)), mi.Float(dr.detach(ex))
+        C_after = C + T * P0
+        coef = g_tau - dr.dot(gC, Ct - C_after)
+        loss = T * dr.dot(gC, P) + dr.select(coef != 0.0, coef * dtau, 0.0)
+        dr.backward_from(loss, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+        g1, g3 = dr.grad(r1), dr.grad(r3)
+        w_a, w_b, scale = dr.detach(w_a), dr.detach(w_b), dr.detach(scale)
+    ok = dr.isfinite(g1) & dr.isfinite(g3)
+    sent = _sent_also(u)
+    if sent is not None:
+        ok &= ~sent
+    g1, g3 = dr.select(ok, g1, 0.0), dr.select(ok, g3, 0.0)
+    f1 = T * scale * (1.5 * w_a - 0.5 * w_b)
+    f3 = T * scale * (1.5 * w_b - 0.5 * w_a)
+    shares = [tuple(dr.select((rc[ch] > 0.0) & (rc[ch] <= 1.0), gC[ch] * f, 0.0) for rc, f in ((rc1, f1), (rc3, f3)))
+              for ch in range(3)]
+    _hat_scatter_points(K, shares + [(g1, g3)], (k_1, k1_1, t_1), (k_3, k1_3, t_3), pts)
+    return C_after, T * ex0, tau + dtau0, ~ok
+
+
+@dr.syntax
+def _walk_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq, good, gC, acc, g_tau, Ct, pts):
+    """``(C, tau, k_first, k_last, bad)``: :func:`_walk_shared`'s walk recording nothing, each piece of phases 0 and 2
+    carried as it is made (:func:`_fused_piece`, into ``pts``), the whole intervals' shares into ``acc`` as there;
+    ``bad``: the entries with a piece whose reverse pass was not finite."""
+    s_f, d, X, OPQ, WQ, K, lam, u, u_end, rising, ib = _walk_start(tf, lo, hi, n, length_over_h, substeps, idx, True)
+    width_e = dr.width(idx)
+    row = mi.UInt32(mi.Int32(idx % n) - mi.Int32(idx // n) + (n - 1)) * (K + 1)
+    tau = dr.zeros(mi.Float, width_e)
+    T = dr.full(mi.Float, 1.0, width_e)
+    C = dr.zeros(mi.Color3f, width_e)
+    k_first = dr.full(mi.UInt32, NO_LANE, width_e)
+    k_last = dr.zeros(mi.UInt32, width_e)
+    bad = dr.full(mi.Bool, False, width_e)
+    lookup = tf.lookup_arrays
+    phase = mi.UInt32(0)  # 0: up to the first whole interval; 1: whole intervals; 2: the rest
+    while (u < u_end) & (phase != 1):
+        u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
+        opq = dr.gather(mi.Bool, OPQ, q)
+        C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K,
+                                        pts)
+        bad |= worse
+        passed = u_brk <= u_next
+        ib = dr.select(passed, ib + 1, ib)
+        u = u_next
+        xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        whole = (phase == 0) & passed & (ib < K) & (d != 0.0) & ((xb2 - s_f) / d <= u_end)
+        whole &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), whole)
+        phase = dr.select(whole, mi.UInt32(1), phase)
+        k_first = dr.select(whole, row + dr.select(rising, ib, K - ib), k_first)
+    while phase == 1:
+        q = dr.select(rising, ib, K - ib)
+        xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib))
+        kq = row + q
+        T_before = mi.Float(T)
+        C += T * dr.gather(mi.Color3f, Cq, kq)
+        tau += dr.gather(mi.Float, Tq, kq)
+        T *= dr.gather(mi.Float, Eq, kq)
+        share = _packet64(*[mi.Float64(T_before * gC[ch]) for ch in range(3)], mi.Float64(dr.dot(gC, C)))
+        dr.scatter_reduce(dr.ReduceOp.Add, acc, share, kq, mode=_packet_mode())
+        k_last = kq
+        u = (xb - s_f) / d
+        ib += 1
+        xb2 = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib), ib < K)
+        go = (ib < K) & ((xb2 - s_f) / d <= u_end)
+        go &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), go)
+        phase = dr.select(go, mi.UInt32(1), mi.UInt32(2))
+    while u < u_end:
+        u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
+        opq = dr.gather(mi.Bool, OPQ, q)
+        C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K,
+                                        pts)
+        bad |= worse
+        ib = dr.select(u_brk <= u_next, ib + 1, ib)
+        u = u_next
+    return C, mi.Float(dr.minimum(tau, 1e30)), k_first, k_last, bad
+
+
+@dr.syntax
+def _walk_pieces_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, gC, g_tau, Ct, pts):
+    """``(C, tau, bad)``: :func:`_walk_pieces`' walk with ``skip`` recording nothing, each piece carried as it is made
+    (:func:`_fused_piece`, into ``pts``); ``bad`` as :func:`_walk_fused`'s."""
+    s_f, d, X, OPQ, WQ, K, lam, u, u_end, rising, ib = _walk_start(tf, lo, hi, n, length_over_h, substeps, idx, True)
+    width_e = dr.width(idx)
+    tau = dr.zeros(mi.Float, width_e)
+    T = dr.full(mi.Float, 1.0, width_e)
+    C = dr.zeros(mi.Color3f, width_e)
+    bad = dr.full(mi.Bool, False, width_e)
+    lookup = tf.lookup_arrays
+    while u < u_end:
+        u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
+        opq = dr.gather(mi.Bool, OPQ, q)
+        C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K,
+                                        pts)
+        bad |= worse
+        ib = dr.select(u_brk <= u_next, ib + 1, ib)
+        u = u_next
+    return C, mi.Float(dr.minimum(tau, 1e30)), bad
+
+
+def _entry_terms(ent, G, Gt, totals):
+    """``(idx, gC, g_tau, Ct)`` of :func:`_fused_block`'s entries ``ent``: their indices, colours' adjoint, the depth's
+    coefficient :math:`g_\\alpha e^{-\\tau} + g_\\tau` (0 where the depth is capped, 1e30) and colour, both from the
+    table's ``totals`` ((rgba, depth or None), ``mi.Float``: 4 and 1 per entry; without depths every entry's is below
+    ln 2 and :math:`e^{-\\tau} = 1 - \\alpha`)."""
+    idx = mi.UInt32(_aligned(ent, np.uint32))
+    Ge = G[ent]
+    gC = mi.Color3f(*[mi.Float(_aligned(Ge[:, ch], np.float32)) for ch in range(3)])
+    rgba, depth = totals
+    Ct = mi.Color3f(*[dr.gather(mi.Float, rgba, idx * 4 + ch) for ch in range(3)])
+    if depth is not None:
+        tau_t = dr.gather(mi.Float, depth, idx)
+        open_, ex = tau_t < 1e30, dr.exp(-tau_t)
+    else:
+        open_, ex = mi.Bool(True), 1.0 - dr.gather(mi.Float, rgba, idx * 4 + 3)
+    g_tau = dr.select(open_, mi.Float(_aligned(Ge[:, 3], np.float32)) * ex, 0.0)
+    if Gt is not None:
+        g_tau += dr.select(open_, mi.Float(_aligned(Gt[ent], np.float32)), 0.0)
+    return idx, gC, g_tau, Ct
+
+
+def _fused_block(tf, lo, hi, n, length_over_h, substeps, ent, G, Gt, C0, A0, Cq, Eq, Tq, good, acc, diff, grad_c,
+                 grad_a, totals):
+    """:func:`_shared_block` by :func:`_walk_fused` (:data:`FUSED_WALK`): the entries ``ent``'s own pieces carried in
+    their walk, the whole intervals' shares into ``acc`` and ``diff`` (its per-entry part from the walk's own C and
+    tau, as :func:`_shared_block`'s), then, for the entries with a piece whose reverse pass was not finite, those
+    pieces' forward passes (their walk recorded, :func:`_carry_pieces` with ``forward_only``). ``Cq`` None: review175's
+    reverse (:func:`_pieces_block`) by :func:`_walk_pieces_fused`, no whole intervals (``acc``, ``diff`` None)."""
+    K = tf.points.shape[0]
+    shared = Cq is not None
+    idx, gC, g_tau_t, Ct = _entry_terms(ent, G, Gt, totals)
+    pts = dr.zeros(mi.Float64, 4 * K)
+    with dr.suspend_grad():
+        if not shared:
+            _, _, bad = _walk_pieces_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, gC, g_tau_t, Ct, pts)
+            dr.eval(bad, pts)
+            i = dr.arange(mi.UInt32, 3 * K)
+            dr.scatter_add(grad_c, dr.gather(mi.Float64, pts, 4 * (i % K) + i // K), i)
+            dr.scatter_add(grad_a, dr.gather(mi.Float64, pts, 4 * dr.arange(mi.UInt32, K) + 3),
+                           dr.arange(mi.UInt32, K))
+            dr.eval(grad_c, grad_a)
+            sel = np.flatnonzero(np.array(bad, np.bool_))
+    if not shared:
+        if sel.size:
+            _fused_fallback(tf, lo, hi, n, length_over_h, substeps, ent[sel], G, Gt, C0, A0, None, None, None, None,
+                            grad_c, grad_a, totals)
+        return
+    with dr.suspend_grad():
+        C_tot, tau_tot, k_first, k_last, bad = _walk_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq,
+                                                           Eq, Tq, good, gC, acc, g_tau_t, Ct, pts)
+        dr.eval(C_tot, tau_tot, k_first, k_last, bad, pts, acc)
+        Ge = G[ent]
+        open_ = tau_tot < 1e30
+        g_tau = dr.select(open_, mi.Float(_aligned(Ge[:, 3], np.float32)) * dr.exp(-tau_tot), 0.0)
+        if Gt is not None:
+            g_tau += dr.select(open_, mi.Float(_aligned(Gt[ent], np.float32)), 0.0)
+        has = k_first != NO_LANE
+        x = mi.Float64(g_tau - dr.dot(gC, C_tot))
+        dr.scatter_add(diff, x, dr.minimum(k_first, k_last), has)
+        dr.scatter_add(diff, -x, dr.maximum(k_first, k_last) + 1, has)
+        i = dr.arange(mi.UInt32, 3 * K)
+        dr.scatter_add(grad_c, dr.gather(mi.Float64, pts, 4 * (i % K) + i // K), i)
+        dr.scatter_add(grad_a, dr.gather(mi.Float64, pts, 4 * dr.arange(mi.UInt32, K) + 3), dr.arange(mi.UInt32, K))
+        dr.eval(diff, grad_c, grad_a)
+        sel = np.flatnonzero(np.array(bad, np.bool_))
+    if sel.size:
+        _fused_fallback(tf, lo, hi, n, length_over_h, substeps, ent[sel], G, Gt, C0, A0, Cq, Eq, Tq, good, grad_c,
+                        grad_a, totals)
+
+
+def _fused_fallback(tf, lo, hi, n, length_over_h, substeps, e, G, Gt, C0, A0, Cq, Eq, Tq, good, grad_c, grad_a,
+                    totals):
+    """:func:`_fused_block`'s entries ``e`` with a piece whose reverse pass was not finite: their pieces counted and
+    recorded (:func:`_walk_shared`, or :func:`_piece_bound` and :func:`_walk_pieces` where ``Cq`` is None), the
+    forward passes on those pieces alone (:func:`_carry_pieces`' ``forward_only``), with :func:`_fused_piece`'s
+    coefficients (the table's C and depth)."""
+    idx, gC, g_tau_t, Ct = _entry_terms(e, G, Gt, totals)
+    shared = Cq is not None
+    with dr.suspend_grad():
+        if shared:
+            counts = np.array(_walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq, good)[2])
+        else:
+            counts = np.array(_piece_bound(tf, lo, hi, n, length_over_h, substeps, idx))
+    counts = counts.astype(np.int64)
+    total = int(counts.sum())
+    offsets = mi.UInt32(_aligned(np.cumsum(counts) - counts, np.uint32))
+    rec = [dr.zeros(mi.Float, max(total, 1)) for _ in range(8)]
+    rec[7] = mi.Float(_aligned(np.repeat(np.arange(e.size, dtype=np.float32), counts)))
+    with dr.suspend_grad():
+        if shared:
+            scratch = [dr.zeros(mi.Float64, 4 * dr.width(good))]  # (the whole intervals' shares: already in acc)
+            made = _walk_shared(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq, good, offsets, rec,
+                                gC, scratch)[2]
+        else:
+            made = _walk_pieces(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, offsets, rec, skip=True)[2]
+        dr.eval(made, rec)
+        lane = mi.UInt32(rec[7])
+        made_here = dr.arange(mi.UInt32, total) - dr.gather(mi.UInt32, offsets, lane) < dr.gather(mi.UInt32, made, lane)
+        g_l = dr.gather(mi.Color3f, gC, lane)
+        C_after = mi.Color3f(rec[4], rec[5], rec[6])
+        later = dr.gather(mi.Float, g_tau_t, lane) - dr.dot(g_l, dr.gather(mi.Color3f, Ct, lane) - C_after)
+        coef_tau = dr.select(made_here, later, 0.0)
+        _, s_f, s_b = _entries(lo, hi, n, "tf", dr.gather(mi.UInt32, idx, lane))
+    _carry_pieces(tf, length_over_h, substeps, rec[0], rec[1], mi.UInt32(rec[2]), rec[3], g_l, coef_tau, s_f, s_b - s_f,
+                  C0, A0, grad_c, grad_a, True, forward_only=True)
+
+
 def _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau, at1, at3, grad_a,
                        forward_also=None):
     r"""The opacities' share of :func:`_pieces_block` by one reverse pass (review175): per piece, the loss's part
@@ -1081,7 +1350,7 @@ def _packet64(*values):
     return sys.modules[mi.Float64.__module__].ArrayXf64(*values)
 
 
-def _hat_scatter_points(K, shares, at1, at3):
+def _hat_scatter_points(K, shares, at1, at3, acc=None):
     """:func:`_hat_scatter` of the four shares of a piece (``shares``: ``(v1, v3)`` of the colours r, g, b and
     the opacity) by one packet scatter-add of 4 float64 per point (review191), into a point-major (K, 4) array,
     returned (not evaluated; its caller adds it to ``grad_c`` and ``grad_a``): per piece 2 packets where both quarter
@@ -1089,7 +1358,8 @@ def _hat_scatter_points(K, shares, at1, at3):
     reverse pass's time (measured: 8 single scatter-adds of 2.35 M pieces into 64 points 69 ms of CPU, 2 packets
     of 4 12 ms). The same float64 terms and masks (a share taken to float64 before the two quarter points' are
     added; k1 = k, the last point, masked out), so the sums differ from :func:`_hat_scatter`'s by their order
-    alone."""
+    alone. ``acc``: the (K, 4) array to add to (review205: :func:`_walk_fused`'s, made before its loop), else a
+    new one."""
     k_1, k1_1, t_1 = at1
     k_3, k1_3, t_3 = at3
     same = (k_3 == k_1) & (k1_3 == k1_1)
@@ -1101,7 +1371,7 @@ def _hat_scatter_points(K, shares, at1, at3):
         hi1.append(mi.Float64(v1 * t_1) + dr.select(same, w3, 0.0))
         lo3.append(w1)
         hi3.append(w3)
-    acc = dr.zeros(mi.Float64, 4 * K)
+    acc = dr.zeros(mi.Float64, 4 * K) if acc is None else acc
     dr.scatter_reduce(dr.ReduceOp.Add, acc, _packet64(*lo1), k_1, mode=mode)
     dr.scatter_reduce(dr.ReduceOp.Add, acc, _packet64(*hi1), k1_1, k1_1 != k_1, mode=mode)
     dr.scatter_reduce(dr.ReduceOp.Add, acc, _packet64(*lo3), k_3, ~same, mode=mode)
@@ -1879,11 +2149,15 @@ class PreintegrationTable:
         K = self.tf.points.shape[0]
         gc, ga = np.zeros((K, 3)), np.zeros(K)
         block, block_t = self.n * self.n * 4, self.n * self.n
+        # (review205) the table's own entries for the fused walk (FUSED_WALK; a leveled table's levels keep none)
+        totals = None
+        if type(self) is PreintegrationTable and self.texture is not None:
+            totals = (self.texture.tensor().array, None if self.depth is None else self.depth.tensor().array)
         for k, length in enumerate(self._tf_lengths()):
             # (review191: the NumPy slices as they are; mi.Float of them was copied back to NumPy by tf_adjoint)
             c, a = tf_adjoint(self.tf, self.lo, self.hi, self.n, length, g[k * block:(k + 1) * block],
                               None if gt is None else gt[k * block_t:(k + 1) * block_t], self.substeps,
-                              color=color, alpha=alpha)
+                              color=color, alpha=alpha, totals=totals)
             gc += c
             ga += a
         return gc, ga
