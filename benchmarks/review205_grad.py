@@ -3,9 +3,10 @@ without, alternated in one process.
 
 For the MNI scan with its own 7-point TF and that TF resampled at 64 points (``grad_cost_preintegrated._scene``:
 unshaded, f = 1, ``order="preintegrated"``), in a child process each: the forward render and the gradient of the TF's
-colours and opacities (``common.gradient_timers``) with ``rcq.volume.preintegrate.ALIGNED_INPUTS`` and
-``CACHE_COMPOSITES`` True (``new``) and both False (``old``: the code before), after a warm-up of each, then per
-repeat the forward render and the two gradients, which goes first alternating. Printed and saved: medians (and every
+colours and opacities (``common.gradient_timers``) with ``rcq.volume.preintegrate.ALIGNED_INPUTS``,
+``CACHE_COMPOSITES`` and ``FUSED_WALK`` True (``new``), the first two alone (``unfused``) and all three False
+(``old``: the code before), after a warm-up of each, then per repeat the forward render and the three gradients, in
+an order turning by one each repeat. Printed and saved: medians (and every
 time), each gradient's ratio to the forward render, the LLVM compiles (``backend_time`` of Dr.Jit's kernel history,
 in-memory cache misses and disk loads alike) per gradient, and the two gradients' largest difference over the largest.
 
@@ -36,30 +37,29 @@ def measure(points: int, res: int, repeats: int) -> dict:
     scene = _scene(res, points)
     forward, grad = gradient_timers(scene, fit.tf_keys(scene))
 
-    def gradient(on):
+    def gradient(aligned, cache, fused):
         def run(arrays=False):
-            P.ALIGNED_INPUTS = P.CACHE_COMPOSITES = on
-            P._COMPOSITES.clear()  # (the code before keeps none; the new keeps what its own last call made)
+            P.ALIGNED_INPUTS, P.CACHE_COMPOSITES, P.FUSED_WALK = aligned, cache, fused
+            if not cache:
+                P._COMPOSITES.clear()  # (the code before keeps none)
             try:
                 return grad(arrays=arrays)
             finally:
-                P.ALIGNED_INPUTS = P.CACHE_COMPOSITES = True
+                P.ALIGNED_INPUTS = P.CACHE_COMPOSITES = P.FUSED_WALK = True
         return run
 
-    def new(arrays=False):
-        P.ALIGNED_INPUTS = P.CACHE_COMPOSITES = True
-        return grad(arrays=arrays)
-
-    fns = {"forward": forward, "new": new, "old": gradient(False)}
+    names = ("new", "unfused", "old")
+    fns = {"forward": forward, "new": gradient(True, True, True), "unfused": gradient(True, True, False),
+           "old": gradient(False, False, False)}
     forward()
-    g = {n: np.concatenate([np.ravel(x) for x in fns[n](arrays=True)]) for n in ("new", "old")}
-    fns["new"]()
-    fns["old"]()
+    g = {n: np.concatenate([np.ravel(x) for x in fns[n](arrays=True)]) for n in names}
+    for n in names:
+        fns[n]()
     times = {n: [] for n in fns}
     compile_s = {n: [] for n in fns}
     for i in range(repeats):
-        order = ["forward", "new", "old"] if i % 2 == 0 else ["forward", "old", "new"]
-        for name in order:
+        turn = names[i % 3:] + names[:i % 3]
+        for name in ("forward",) + turn:
             dr.sync_thread()
             dr.kernel_history_clear()
             dr.set_flag(dr.JitFlag.KernelHistory, True)
@@ -71,8 +71,9 @@ def measure(points: int, res: int, repeats: int) -> dict:
     med = {n: statistics.median(v) for n, v in times.items()}
     out = {"points": points or 7, "table_n": scene.integrator().renderer.plan(scene).table.n,
            "forward_s": med["forward"], "times": times, "compile_s": compile_s,
-           "max_diff_over_max": float(np.abs(g["new"] - g["old"]).max() / np.abs(g["old"]).max())}
-    for n in ("new", "old"):
+           "max_diff_over_max": float(np.abs(g["new"] - g["old"]).max() / np.abs(g["old"]).max()),
+           "max_diff_over_max_unfused": float(np.abs(g["unfused"] - g["old"]).max() / np.abs(g["old"]).max())}
+    for n in names:
         out[n] = {"gradient_s": med[n], "ratio": med[n] / med["forward"],
                   "compile_s_median": statistics.median(compile_s[n]), "compile_s_total": sum(compile_s[n])}
     return out
@@ -105,12 +106,13 @@ def main(argv=None) -> int:
         rows.append(r)
         print(f"mni preintegrated, {r['points']}-point TF, table {r['table_n']} (load {r['load'][0]} -> "
               f"{r['load'][1]}): forward {r['forward_s'] * 1e3:.1f} ms", flush=True)
-        for n in ("new", "old"):
+        for n in ("new", "unfused", "old"):
             q = r[n]
             print(f"  {n}: gradient {q['gradient_s'] * 1e3:.1f} ms = {q['ratio']:.2f}x; LLVM compiles "
                   f"{q['compile_s_total'] * 1e3:.0f} ms over {args.repeats} gradients; every gradient (ms): "
                   + ", ".join(f"{t * 1e3:.0f}" for t in r["times"][n]), flush=True)
-        print(f"  largest difference new - old: {r['max_diff_over_max']:.2e} of the largest", flush=True)
+        print(f"  largest difference from old: new {r['max_diff_over_max']:.2e}, unfused "
+              f"{r['max_diff_over_max_unfused']:.2e} of the largest", flush=True)
     save_rows(args.json, args, rows)
     return 0
 

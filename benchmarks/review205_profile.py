@@ -8,7 +8,7 @@ kernels, and (2) the stages of ``rcq.volume.preintegrate.tf_adjoint`` (each func
 ``dr.sync_thread()`` before and after it: its kernels and its host work; what it leaves unevaluated runs in its
 caller's time), medians of ``--repeats``.
 
-    python benchmarks/review205_profile.py [--res 256] [--repeats 5] [--points 64] [--json FILE]
+    python benchmarks/review205_profile.py [--res 256] [--repeats 5] [--points 64] [--old] [--json FILE]
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ import time
 from common import add_variant, gradient_timers, save_rows
 
 #: the functions of rcq.volume.preintegrate timed as stages of tf_adjoint (nested calls are inside their caller's)
-STAGES = ("whole_intervals", "_interval_composites", "_composites_finite", "_walk_shared", "_shared_block",
-          "_walk_composites", "_carry_pieces", "_piece_bound", "_pieces_block")
+STAGES = ("whole_intervals", "_shared_composites", "_interval_composites", "_composites_finite", "_walk_shared",
+          "_shared_block", "_fused_block", "_fused_fallback", "_walk_composites", "_carry_pieces", "_piece_bound",
+          "_pieces_block")
 
 
 def measure(points: int, res: int, repeats: int) -> dict:
@@ -114,11 +115,16 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--points", type=int, default=64, help="0: the scan's own 7-point TF")
     ap.add_argument("--json", default="results-review205-profile.json")
+    ap.add_argument("--old", action="store_true", help="review205's switches off (the code before)")
     add_variant(ap)
     args = ap.parse_args(argv)
     import rcq
 
     rcq.set_variant(args.variant)
+    if args.old:
+        from rcq.volume import preintegrate as P
+
+        P.ALIGNED_INPUTS = P.CACHE_COMPOSITES = P.FUSED_WALK = False
     with open("/proc/loadavg") as f:
         load = f.read().split()[:3]
     r = measure(args.points, args.res, args.repeats)

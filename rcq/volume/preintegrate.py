@@ -633,10 +633,11 @@ def _carry_pieces(tf, length_over_h, substeps, u, u_next, q, T, g_l, coef_tau, s
         c_a, c_b = dr.clip(1.5 * c1 - 0.5 * c3, 0.0, 1.0), dr.clip(1.5 * c3 - 0.5 * c1, 0.0, 1.0)
     packet = reverse and PACKET_SCATTER
     if reverse:  # the colours' share below from the reverse pass's own primal (one kernel for both)
+        # (FUSED_SEND's pieces, tests: a keyword only where asked, as review175's test's spy passes its own)
+        also = {"forward_also": _sent_also(u)} if forward_only and FUSED_SEND is not None else {}
         w_a, w_b, scale, bad, g1, g3 = _reverse_opacities(ra1, ra3, c_a, c_b, d, width, lam, opq, T, g_l, coef_tau,
                                                           (k_1, k1_1, t_1), (k_3, k1_3, t_3),
-                                                          None if packet or forward_only else grad_a,
-                                                          _sent_also(u) if forward_only else None)
+                                                          None if packet or forward_only else grad_a, **also)
         if forward_only:
             dr.eval(bad)
     else:
