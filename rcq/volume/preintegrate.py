@@ -1065,6 +1065,10 @@ def _sent_also(u):
     w = u * 7919.0 + 0.31
     return (w - dr.floor(w)) < float(FUSED_SEND)
 
+#: (review205) :func:`_walk_fused` evaluates its phase 0's state before phase 1 (False: not; measured: phase 0 then
+#: ran in a kernel of its own for its scatter-adds, and the next kernel marched it again for the state)
+PHASE0_EVAL = True
+
 
 def _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K, pts):
     r""":func:`_adjoint_piece`'s piece (the same arithmetic, so the walk's C, T and tau keep their bits) with
@@ -1106,8 +1110,10 @@ def _fused_piece(lookup, u, u_next, d, s0, C0, A0, lam, opq, T, C, tau, gC, g_ta
 @dr.syntax
 def _walk_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq, good, gC, acc, g_tau, Ct, pts):
     """``(C, tau, k_first, k_last, bad)``: :func:`_walk_shared`'s walk recording nothing, each piece of phases 0 and 2
-    carried as it is made (:func:`_fused_piece`, into ``pts``), the whole intervals' shares into ``acc`` as there;
-    ``bad``: the entries with a piece whose reverse pass was not finite."""
+    carried as it is made (:func:`_fused_piece`, into ``pts[0]`` and ``pts[1]``: phase 0's and 2's, two arrays, as
+    one array's packet scatter-adds from two loops made two kernels, the second marching phase 0 again, 3.4 k
+    operations a lane), the whole intervals' shares into ``acc`` as there; ``bad``: the entries with a piece whose
+    reverse pass was not finite."""
     s_f, d, X, OPQ, WQ, K, lam, u, u_end, rising, ib = _walk_start(tf, lo, hi, n, length_over_h, substeps, idx, True)
     width_e = dr.width(idx)
     row = mi.UInt32(mi.Int32(idx % n) - mi.Int32(idx // n) + (n - 1)) * (K + 1)
@@ -1123,7 +1129,7 @@ def _walk_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq,
         u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
         opq = dr.gather(mi.Bool, OPQ, q)
         C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K,
-                                        pts)
+                                        pts[0])
         bad |= worse
         passed = u_brk <= u_next
         ib = dr.select(passed, ib + 1, ib)
@@ -1133,6 +1139,10 @@ def _walk_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq,
         whole &= dr.gather(mi.Bool, good, row + dr.select(rising, ib, K - ib), whole)
         phase = dr.select(whole, mi.UInt32(1), phase)
         k_first = dr.select(whole, row + dr.select(rising, ib, K - ib), k_first)
+    # (phase 0's state evaluated here: else its loop ran in a kernel of its own for its scatter-adds, and the next
+    # kernel marched it again for the state, 3.4 k operations a lane)
+    if dr.hint(PHASE0_EVAL, mode="scalar"):
+        dr.eval(u, ib, C, T, tau, bad, phase, k_first, pts[0])
     while phase == 1:
         q = dr.select(rising, ib, K - ib)
         xb = dr.gather(mi.Float, X, dr.select(rising, ib, K - 1 - ib))
@@ -1154,7 +1164,7 @@ def _walk_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq, Eq, Tq,
         u_brk, q, u_next = _next_cut(X, K, WQ, ib, rising, s_f, d, tau, u, u_end)
         opq = dr.gather(mi.Bool, OPQ, q)
         C, T, tau, worse = _fused_piece(lookup, u, u_next, d, s_f, C0, A0, lam, opq, T, C, tau, gC, g_tau, Ct, K,
-                                        pts)
+                                        pts[1])
         bad |= worse
         ib = dr.select(u_brk <= u_next, ib + 1, ib)
         u = u_next
@@ -1230,10 +1240,12 @@ def _fused_block(tf, lo, hi, n, length_over_h, substeps, ent, G, Gt, C0, A0, Cq,
             _fused_fallback(tf, lo, hi, n, length_over_h, substeps, ent[sel], G, Gt, C0, A0, None, None, None, None,
                             grad_c, grad_a, totals)
         return
+    pts2 = dr.zeros(mi.Float64, 4 * K)
     with dr.suspend_grad():
         C_tot, tau_tot, k_first, k_last, bad = _walk_fused(tf, lo, hi, n, length_over_h, substeps, idx, C0, A0, Cq,
-                                                           Eq, Tq, good, gC, acc, g_tau_t, Ct, pts)
-        dr.eval(C_tot, tau_tot, k_first, k_last, bad, pts, acc)
+                                                           Eq, Tq, good, gC, acc, g_tau_t, Ct, (pts, pts2))
+        dr.eval(C_tot, tau_tot, k_first, k_last, bad, pts, pts2, acc)
+        pts = pts + pts2
         Ge = G[ent]
         open_ = tau_tot < 1e30
         g_tau = dr.select(open_, mi.Float(_aligned(Ge[:, 3], np.float32)) * dr.exp(-tau_tot), 0.0)
