@@ -14,6 +14,13 @@ range, size and step alone, are made once per TF, not at every gradient (a TF fi
 
 Neither changes a bit of the result: aligned loads load the same values, and the kept composites are the arrays the
 call would make (tests below, bit for bit, and review159's central differences of the float64 twin through them).
+
+Then (``FUSED_WALK``) each entry's own pieces are carried in the walk that makes them, each piece's depth coefficient
+from the table's own C and depth (known before the walk) instead of the walk's: no count walk, no record, no flat
+pass. Measured (BENCHMARKS.md review205, alternated, loaded): ``tf_adjoint`` alone 601 -> 380 ms at 64 points
+(shared), 67.6 -> 35.5 ms at 7 (reverse); the 64-point gradient 7.74 -> 5.85 forward renders. The gradient moves
+within review185's bound of before (measured 2.9e-8 and 8.5e-8 of the largest), tested below on review185's cases,
+with pieces sent to the forward passes' fallback, and against review159's central differences of the float64 twin.
 """
 
 from __future__ import annotations
