@@ -367,14 +367,21 @@ def device_array(cls, values):
     happened to allocate the array then chose between two kernels (measured: a 64-point TF's segment
     table, 939 or 932 operations), so a ``params.update()`` could recompile a kernel that should have
     been reused. Other backends copy the values either way."""
+    return cls(aligned_copy(values))
+
+
+def aligned_copy(values, dtype=None):
+    """A copy of the NumPy array ``values`` (as ``dtype``, default its own) that starts on a
+    :data:`DEVICE_ALIGN`-byte boundary: what :func:`device_array` hands to Dr.Jit."""
     import numpy as np
 
-    a = np.ascontiguousarray(values)
-    buf = np.empty(a.nbytes + DEVICE_ALIGN, np.uint8)
+    a = np.asarray(values)
+    dtype = a.dtype if dtype is None else np.dtype(dtype)
+    buf = np.empty(a.size * dtype.itemsize + DEVICE_ALIGN, np.uint8)
     start = (-buf.ctypes.data) % DEVICE_ALIGN
-    view = buf[start:start + a.nbytes].view(a.dtype).reshape(a.shape)
+    view = buf[start:start + a.size * dtype.itemsize].view(dtype).reshape(a.shape)
     view[...] = a
-    return cls(view)
+    return view
 
 
 def other_variant(obj, what: str) -> str | None:
