@@ -189,6 +189,16 @@ def _radiance_adjoint(ray, dL, colour: bool, L_env, d_opacity):
 _SENSORS = object()
 
 
+#: a reverse-mode gradient's render (the primal that keeps its state for the replay, and marks bricks) and its
+#: replay march in :func:`_tile_lanes`' 4 x 4 tiles as the forward render does (review203; where
+#: :meth:`VolumeRenderer._lane_order` tiles a render, the gradient's marks allowed): the kept state (``keep["acc"]``,
+#: its ``T``) stays in the tiles' order, ``keep["lanes"]`` (the forward render's ``final["lanes"]``) names it, and
+#: the replay gathers its rays, jitter and adjoint radiance (``dC``, ``dT``, made per lane of Mitsuba's wavefront)
+#: by the same permutation; the image gathered back as the forward's. False: both in Mitsuba's row order (the
+#: code before)
+TILE_GRADIENT = True
+
+
 def _tile_lanes(width: int, height: int, spp: int, tile: int = 4) -> np.ndarray:
     """The wavefront's lanes in pixel tiles (review194): ``perm[q]``, the lane of Mitsuba's wavefront (pixel
     ``lane // spp`` in row-major order, sample ``lane % spp``) that lane ``q`` of the march takes. The march's
@@ -2175,7 +2185,7 @@ class VolumeRenderer:
         return env.eval(si, active)
 
     def trace(self, scene, ray, active=True, sampler=None, plan=None, replay=None, keep=None,
-              camera_medium=_SENSORS, intervals=None, camera_checked: bool = False):
+              camera_medium=_SENSORS, intervals=None, camera_checked: bool = False, lanes=None):
         """``(C, T, L_env, steps)`` of camera rays: the march and the environment seen through it.
 
         ``plan``: the march's pieces (default :meth:`plan`; :meth:`gradient_plan`
@@ -2188,7 +2198,15 @@ class VolumeRenderer:
         (those pieces, kept by an earlier trace of these very rays in this very scene: :meth:`backward`'s
         ``final``) are marched instead of walking the shape again. ``camera_checked``: the render of these very rays
         checked the camera (:meth:`_warn_camera_outside`) for this scene and sensor (the kept state's key holds
-        them): not checked again (review139: its pose's read-back waited for the kernels in flight)."""
+        them): not checked again (review139: its pose's read-back waited for the kernels in flight).
+
+        ``lanes`` (:data:`TILE_GRADIENT`, review203): with ``keep``, True lets the march take
+        :meth:`_lane_order`'s tiles where it tiles a render; ``keep["lanes"]`` then receives the order the kept state
+        is in (``(perm, inverse)``, or None: Mitsuba's rows) and ``keep["T"]`` that state's transmittance in it (the
+        ``C`` and ``T`` returned are in Mitsuba's order, gathered back). With ``replay``: the order its render's
+        state is in (its ``keep["lanes"]``), the replay's ``C``, ``C_err`` and ``T`` in it, its ``dC`` and ``dT`` in
+        Mitsuba's order (gathered here), or True for a replay that keeps no state of a render (the one pass of the
+        TF's adjoint): tiled where :meth:`_lane_order` tiles. None: Mitsuba's rows (the code before)."""
         plans = self._prepared_plans(scene) if plan is None else (list(plan) if isinstance(plan, list) else [plan])
         if len(plans) == 1:
             # the environment's single scattering (a seed per ray from the sampler: the replay of
@@ -2260,10 +2278,22 @@ class VolumeRenderer:
         if self._box_path and len(scene.shapes()) > 1:  # a surface before maxt lifts it, as in volpath
             def lift(mask):
                 return first_segment_maxt(scene, ray, mask)
-        tiles = (self._lane_order(scene, ray, plan) if lift is None and intervals is None and replay is None
-                 and keep is None else None)
+        tiles = None
+        if replay is None and keep is None:
+            if lift is None and intervals is None:
+                tiles = self._lane_order(scene, ray, plan)
+        elif not TILE_GRADIENT or lanes is None or lanes is False:
+            pass  # (rows: the code before)
+        elif replay is not None and lanes is not True:  # the kept state's order, which the replay must follow
+            if lift is not None or intervals is not None:
+                raise RuntimeError("rcq: a replay of tiled rays off the box test (the render's state is in tiles)")
+            tiles = lanes
+        elif lift is None and intervals is None:
+            tiles = self._lane_order(scene, ray, plan)
+        if keep is not None and replay is None:
+            keep["lanes"] = tiles
         if tiles is not None:
-            C, T, steps = self._march_tiled(tiles, plan, ray, active, bg, jitter, outside)
+            C, T, steps = self._march_tiled(tiles, plan, ray, active, bg, jitter, outside, keep=keep, replay=replay)
             return C, T, L_env, steps
         C, T, steps = march(plan, ray.o, ray.d, ray.maxt, active, background=bg, jitter=jitter,
                             intervals=intervals, replay=replay, keep=keep, outside=outside, lift=lift)
@@ -2280,8 +2310,8 @@ class VolumeRenderer:
         n = dr.width(ray.o)
         if (not self.tile_lanes or not self.tile_lanes_min <= n <= self.tile_lanes_max
                 or dr.backend_v(mi.Float) != dr.JitBackend.LLVM
-                or dr.flag(dr.JitFlag.SymbolicScope) or plan.source is not None or plan.marks is not None
-                or plan.loop_mode is not None):
+                or dr.flag(dr.JitFlag.SymbolicScope) or plan.source is not None
+                or (plan.marks is not None and not TILE_GRADIENT) or plan.loop_mode is not None):
             return None
         sensor = self._sensor(scene)
         if sensor is None:
@@ -2300,11 +2330,16 @@ class VolumeRenderer:
         return held[1], held[2]
 
     @staticmethod
-    def _march_tiled(tiles, plan: MarchPlan, ray, active, bg, jitter, outside: bool):
+    def _march_tiled(tiles, plan: MarchPlan, ray, active, bg, jitter, outside: bool, keep=None, replay=None):
         """:func:`rcq.march.march.march` of the box test with the rays' lanes in ``tiles`` (``(perm, inverse)``,
         :meth:`_lane_order`): the rays and their per-ray inputs evaluated in one kernel, gathered by ``perm``,
         marched in a kernel of their own, the results gathered back by ``inverse`` (read by the splat's kernel).
-        Each ray's march reads no other lane, so each pixel gets the bits it gets in Mitsuba's order."""
+        Each ray's march reads no other lane, so each pixel gets the bits it gets in Mitsuba's order.
+
+        ``keep`` (review203): the kept state in the tiles' order, evaluated with the march (``keep["T"]``: its
+        transmittance); ``replay``: its ``dC`` and ``dT`` (Mitsuba's order) gathered by ``perm`` here, its primal
+        state already in the tiles' order, and the march left to the replay's caller (no kernel here but the rays'):
+        its results, in the tiles' order, are not evaluated."""
         perm, inverse = tiles
         per_ray = [v for v in (ray.o, ray.d, ray.maxt, active, bg, jitter) if v is not None and dr.width(v) > 1]
         dr.eval(*per_ray)  # one kernel (gathered one by one, each would be a kernel of the camera's own)
@@ -2312,8 +2347,16 @@ class VolumeRenderer:
         def take(v, index):
             return v if v is None or dr.width(v) == 1 else dr.gather(type(v), v, index)
 
+        if replay is not None:  # the adjoint radiance per lane of Mitsuba's wavefront, to the lanes marched
+            replay.dC, replay.dT = take(replay.dC, perm), take(replay.dT, perm)
         out = march(plan, take(ray.o, perm), take(ray.d, perm), take(ray.maxt, perm), take(active, perm),
-                    background=take(bg, perm), jitter=take(jitter, perm), outside=outside)
+                    background=take(bg, perm), jitter=take(jitter, perm), outside=outside, keep=keep,
+                    replay=replay)
+        if replay is not None:  # (a gather back would evaluate the march now; its caller takes none of them)
+            return out
+        if keep is not None:
+            keep["T"] = out[1]
+            dr.schedule(keep["acc"])  # (with the march: a later evaluation of the state would march again)
         dr.eval(*[v for v in out if v is not None])
         return tuple(take(v, inverse) for v in out)
 
@@ -2552,10 +2595,13 @@ class VolumeRenderer:
         # the linear TF's adjoint in one pass (no primal march first: rcq.march.adjoint_tf, "One pass")
         one_pass = final is None and self._tf_one_pass(plan.opts, tf_inputs, rays)
 
+        lanes = [None]  # the order the primal's state is in (TILE_GRADIENT: (perm, inverse) where tiled)
+
         def primal_adjoints():
             """The primal's final state and dC, dT (evaluated with it: the primal march's kernel)."""
             keep.clear()
             kept = None
+            lanes[0] = None if final is None else final.get("lanes")
             if one_pass:  # TF mode (a colour); the final state comes at the replay's end
                 colour, T, acc = True, None, None
                 # as trace() has it: hide_emitters leaves the environment seen directly out of the image
@@ -2566,10 +2612,15 @@ class VolumeRenderer:
             else:
                 C, T, L_env, _ = self.trace(scene, ray, mi.Bool(True),
                                             None if sampler is None else sampler.clone(),
-                                            plan=plan if primal is None else primal, keep=keep, intervals=pieces)
+                                            plan=plan if primal is None else primal, keep=keep, intervals=pieces,
+                                            lanes=True)
                 kept = keep.get("intervals")
                 colour, acc = C is not None, keep["acc"]
-            # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T)
+                lanes[0] = keep.get("lanes")
+                if lanes[0] is not None:  # (its state in tiles: the replay's T too)
+                    T = keep["T"]
+            # dC, dT: the adjoint of the radiance S(C) + T L_env (and of the opacity 1 - T), per lane of Mitsuba's
+            # wavefront (the replay gathers them into its lanes' order)
             dC, dT = _radiance_adjoint(ray, dL, colour, L_env, d_opacity)
             dr.eval(acc, T, dC, dT, kept)
             return colour, T, acc, L_env, dC, dT
@@ -2671,8 +2722,10 @@ class VolumeRenderer:
                     plan = dataclasses.replace(plan, grid=dataclasses.replace(plan.grid, lookup=replay.cell_lookup))
                 # the replay of the forward render's own rays (its kept state: the same scene and sensor, checked
                 # by that render) reads no camera pose back (backward_checks_camera)
+                # (in the order the primal's state is in: TILE_GRADIENT's tiles, or rows; the one pass has none)
                 self.trace(scene, ray, mi.Bool(True), sampler, plan=plan, replay=replay, intervals=pieces,
-                           camera_checked=kept_state and not self.backward_checks_camera)
+                           camera_checked=kept_state and not self.backward_checks_camera,
+                           lanes=True if one_pass else lanes[0])
                 return replay, plan, attached, rgba
 
             self._piece_checks = [] if guess_one else None
@@ -3040,10 +3093,13 @@ class VolumeRenderer:
             if marks is not None:
                 final["cell_marks"] = marks
         C, T, L_env, steps = self.trace(scene, ray, active, sampler, plan=plan, camera_medium=camera_medium,
-                                        keep=keep)
+                                        keep=keep, lanes=final is not None and state)
+        # the kept state in the order its march took (TILE_GRADIENT: tiles, which the backward's replay takes too)
+        lanes = None if keep is None else keep.get("lanes")
         if final is not None and state:
             acc = keep["acc"]
-            final.update(C=getattr(acc, "C", None), C_err=getattr(acc, "C_err", None), T=T)
+            final.update(C=getattr(acc, "C", None), C_err=getattr(acc, "C_err", None),
+                         T=T if lanes is None else keep["T"], lanes=lanes)
             dr.schedule([final[k] for k in ("C", "C_err", "T") if final[k] is not None])
             if marks is not None:
                 dr.schedule(marks.flags)
@@ -3067,6 +3123,8 @@ class VolumeRenderer:
             # from the compositing state (the compensated optical depth, or the fixed-point buffer's A): the
             # float32 1 - T kept few digits of a thin A (8e-7 was 3 % off)
             aovs = [keep["compositor"].opacity(keep["acc"])]
+            if lanes is not None:  # (a gradient's render in tiles: the opacity to Mitsuba's order)
+                aovs = [dr.gather(mi.Float, aovs[0], lanes[1])]
         if alpha:
             return L, aovs, self.alpha_mask(scene, T, active, sampler, self.sensor, self.options.hide_emitters)
         return L, aovs

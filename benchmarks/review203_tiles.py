@@ -1,0 +1,108 @@
+"""review203 (issue 17, goal 3): a reverse-mode gradient's render and replay in review194's 4 x 4 tiles
+(``rcq.renderer.TILE_GRADIENT`` True) against Mitsuba's rows (False, the code before), alternated in one process.
+
+The cases of ``grad_cost_scan.py`` (the MNI scan's TF colours and opacities, unshaded and Phong; its grid data in
+TF mode; the ``absorb`` scene's grid data, physical absorption) and of ``grad_cost_shaped.py`` (physical absorption
+of a 64^3 grid in a sphere, a cube mesh, its own box). Per case, after a warm-up (two gradients of each switch: the
+second traces the compact flush), ``--repeats`` rounds of: the forward render (always tiled, as before), the
+gradient with the switch on and off, the pair's order turned every round. Printed: medians of the forward render's
+and both gradients' ms, gradient / forward for each (the forward timed in the same round: a per-round ratio, its
+median), the paired median of tiles / rows, and the largest difference of the two gradients over their largest
+entry (the scatter-adds' order: see tests/test_review203.py). The shaped cases' rays keep pieces and are not tiled
+(their pair is an A/A).
+
+    cd benchmarks && python review203_tiles.py [--res 256] [--repeats 5] [--only TEXT] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+from common import add_variant, gradient_timers, machine, save_rows
+
+
+def cases(res: int):
+    """(name, make scene, keys of scene) of grad_cost_scan.py's and grad_cost_shaped.py's cases."""
+    import grad_cost_scan
+    import grad_cost_shaped
+    import mitsuba as mi
+
+    out = list(grad_cost_scan.cases(res))
+    for shape in grad_cost_shaped.CASES:
+        out.append((f"{shape} (shaped, physical): grid data",
+                    lambda s=shape: mi.load_dict(grad_cost_shaped.scene_dict(s, res)),
+                    lambda scene: grad_cost_shaped.keys_of(scene, False)))
+    return out
+
+
+def measure(make, keys_of, repeats: int) -> dict:
+    import numpy as np
+
+    import rcq.renderer as R
+
+    scene = make()
+    forward, gradient = gradient_timers(scene, keys_of(scene))
+
+    def grad(on: bool, arrays=False):
+        R.TILE_GRADIENT = on
+        try:
+            return gradient(arrays)
+        finally:
+            R.TILE_GRADIENT = True
+
+    forward()
+    for _ in range(2):
+        for on in (True, False):
+            grad(on)
+    g_on, g_off = grad(True, True), grad(False, True)
+    top = max(float(np.abs(g).max()) for g in g_off)
+    diff = max(float(np.abs(a.astype(np.float64) - b).max()) for a, b in zip(g_on, g_off, strict=True))
+    t = {"forward": [], True: [], False: []}
+    for r in range(repeats):
+        for what in ("forward", *((True, False) if r % 2 == 0 else (False, True))):
+            t0 = time.perf_counter()
+            forward() if what == "forward" else grad(what)
+            t[what].append(time.perf_counter() - t0)
+    f = statistics.median(t["forward"])
+    per_round = {on: [g / fw for g, fw in zip(t[on], t["forward"], strict=True)] for on in (True, False)}
+    paired = [a / b for a, b in zip(t[True], t[False], strict=True)]
+    return {"forward_ms": 1e3 * f, "tiles_ms": 1e3 * statistics.median(t[True]),
+            "rows_ms": 1e3 * statistics.median(t[False]),
+            "tiles_ratio": statistics.median(per_round[True]), "rows_ratio": statistics.median(per_round[False]),
+            "tiles_over_rows": statistics.median(paired), "max_diff_over_top": diff / top if top else 0.0,
+            "forward_all": t["forward"], "tiles_all": t[True], "rows_all": t[False]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--only", default=None, help="measure only the cases whose name contains this text")
+    ap.add_argument("--json", default="results-review203-tiles.json")
+    add_variant(ap)
+    args = ap.parse_args(argv)
+
+    import rcq
+
+    rcq.set_variant(args.variant)
+    print(machine(), flush=True)
+    rows = []
+    for name, make, keys_of in cases(args.res):
+        if args.only and args.only not in name:
+            continue
+        with open("/proc/loadavg") as fh:
+            load = fh.read().split()[0]
+        r = measure(make, keys_of, args.repeats)
+        r.update(case=name, load=load)
+        rows.append(r)
+        print(f"{name:42s} load {load}: forward {r['forward_ms']:.1f} ms; gradient tiles {r['tiles_ms']:.1f} ms "
+              f"({r['tiles_ratio']:.2f}x), rows {r['rows_ms']:.1f} ms ({r['rows_ratio']:.2f}x); tiles/rows "
+              f"{r['tiles_over_rows']:.3f}; max |diff| / top {r['max_diff_over_top']:.1e}", flush=True)
+    save_rows(args.json, args, rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
